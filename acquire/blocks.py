@@ -1,0 +1,213 @@
+"""Typed blocks: the unit of data that sources yield and the recorder writes.
+
+Raw blocks hold values exactly as acquired (counter values in ticks, ADC codes);
+nothing is converted on the way in, so any recording can be reprocessed later.
+Ground-truth blocks (``Truth*``) exist only in simulated recordings, under /truth/.
+
+Every block carries ``time_s``: the acquisition time of its first value in seconds
+since the recording's start trigger; the recorder turns it into MCAP ``log_time``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class CounterKind(enum.IntEnum):
+    """What the values of a counter block are."""
+
+    #: Latched value of a free-running counter at each rising edge (wraps at 2**bits).
+    EDGE_TIMESTAMP = 1
+    #: Ticks between consecutive rising edges (period measurement).
+    PERIOD = 2
+
+
+@dataclass(frozen=True, eq=False)
+class CounterBlock:
+    """Consecutive rising edges of one encoder pulse train, as the counter reports them.
+
+    Attributes
+    ----------
+    channel : str
+        Pulse-train name, e.g. ``"rev"`` (1 ppr) or ``"deg"`` (360 ppr).
+    kind : CounterKind
+        Edge timestamps or periods.
+    timebase_hz : float
+        Counter clock frequency, Hz (80 MHz on the reference test bed).
+    bits : int
+        Counter width; values wrap modulo ``2**bits``.
+    first_edge : int
+        Sequence number of the first edge in this block (0 = the start trigger), so a
+        reader can detect lost blocks.
+    ticks : ndarray of uint32, shape (n,)
+        Counter values.
+    time_s : float
+        Time of the first edge, s since the start trigger (approximate, for indexing).
+    """
+
+    channel: str
+    kind: CounterKind
+    timebase_hz: float
+    bits: int
+    first_edge: int
+    ticks: np.ndarray
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.ticks.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class AnalogChannel:
+    """Description of one ADC channel: how codes become physical values.
+
+    ``value = (code * volts_per_code + volts_offset) * unit_per_volt + unit_offset``.
+    For a piezo (charge amplifier) channel ``unit_offset`` is 0 and the value is only
+    relative: the absolute level is found by pegging.
+    """
+
+    name: str
+    unit: str
+    volts_per_code: float
+    volts_offset: float
+    unit_per_volt: float
+    unit_offset: float
+    sensor: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class AnalogBlock:
+    """Simultaneously sampled ADC codes of several channels on the ADC's own time base.
+
+    Attributes
+    ----------
+    channels : tuple of AnalogChannel
+        One per column of ``codes``.
+    sample_rate_hz : float
+        Nominal sample rate per channel, Hz.
+    first_sample : int
+        Index of the first row since the start trigger (row 0 is taken at the trigger).
+    codes : ndarray of int16, shape (n, n_channels)
+        Raw ADC codes, row-major (interleaved as the ADC delivers them).
+    time_s : float
+        ``first_sample / sample_rate_hz``.
+    """
+
+    channels: tuple
+    sample_rate_hz: float
+    first_sample: int
+    codes: np.ndarray
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.codes.shape[0])
+
+    def channel_index(self, name: str) -> int:
+        """Column of the channel called ``name``."""
+        for i, ch in enumerate(self.channels):
+            if ch.name == name:
+                return i
+        names = ", ".join(ch.name for ch in self.channels)
+        raise KeyError(f"no analogue channel {name!r}; the block has: {names}")
+
+    def values(self, name: str) -> np.ndarray:
+        """Physical values (float64, the channel's unit) of channel ``name``."""
+        i = self.channel_index(name)
+        ch = self.channels[i]
+        volts = self.codes[:, i].astype(np.float64) * ch.volts_per_code + ch.volts_offset
+        return volts * ch.unit_per_volt + ch.unit_offset
+
+
+@dataclass(frozen=True, eq=False)
+class Setpoint:
+    """Test-bed set point in force from ``time_s`` on."""
+
+    time_s: float
+    speed_rpm: float
+    load_nm: float
+    mode: str = "test_point"  # "test_point" or "coast_down"
+
+
+@dataclass(frozen=True, eq=False)
+class TruthKinematics:
+    """Simulator ground truth of the crank on a uniform true-angle grid.
+
+    Sample ``i`` is at crank angle ``theta0_deg + i * step_deg`` (convention frame:
+    0 = firing TDC of cylinder 1).
+    """
+
+    theta0_deg: float
+    step_deg: float
+    t_s: np.ndarray  # float64 (n,): time the crank passes the grid angle
+    omega_rad_s: np.ndarray  # float64 (n,)
+    alpha_rad_s2: np.ndarray  # float64 (n,)
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class TruthPressure:
+    """Simulator ground truth: absolute cylinder pressures on the true-angle grid."""
+
+    theta0_deg: float
+    step_deg: float
+    pressure_bar: np.ndarray  # float32 (n, n_cylinders)
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.pressure_bar.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class TruthCycle:
+    """Simulator ground truth of one combustion event (one cylinder, one cycle)."""
+
+    cycle: int
+    cylinder: int
+    firing_tdc_deg: float
+    pmax_bar: float
+    theta_pmax_deg: float  # relative to the firing TDC
+    imep_net_bar: float
+    imep_gross_bar: float
+    pmep_bar: float
+    heat_j: float
+    soc_deg: float  # start of combustion, relative to firing TDC
+    duration_deg: float
+    time_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class TruthEncoder:
+    """Simulator ground truth: true angle of each fine-track mark within a revolution."""
+
+    mark_deg: np.ndarray  # float64 (ppr,): true angle of mark k (nominally k deg)
+    time_s: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class Marker:
+    """An event flagged by a source: a glitch, a lost frame, a gap. Never silently fixed."""
+
+    time_s: float
+    kind: str
+    detail: str = ""
+    topic: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+#: All block types, for registries and round-trip tests.
+BLOCK_TYPES = (
+    CounterBlock,
+    AnalogBlock,
+    Setpoint,
+    TruthKinematics,
+    TruthPressure,
+    TruthCycle,
+    TruthEncoder,
+    Marker,
+)

@@ -1,0 +1,215 @@
+"""Read crankpress recordings (MCAP) back into typed blocks.
+
+:func:`open_recording` checks that a file is a complete crankpress recording of a format
+version this release reads, and says what to do when it is not (not MCAP, another
+tool's MCAP, cut off by a crash, newer format).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from .. import FORMAT_VERSION
+from . import codec
+from .recorder import ROOT_METADATA, SECTION_PREFIX
+from .schema import PACKAGE
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class RecordingError(ValueError):
+    """A file cannot be read as a crankpress recording; the message names file and cause."""
+
+
+class IncompleteRecordingError(RecordingError):
+    """The file was cut off (crash, kill, power loss) before its summary was written."""
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a recording."""
+
+    topic: str
+    message: str
+    count: int
+
+
+class Recording:
+    """A crankpress recording opened for reading.
+
+    Use :func:`open_recording`. ``metadata`` maps section name to its parsed JSON value;
+    ``format_version`` is the version the file was written with.
+    """
+
+    def __init__(self, path: Path, metadata: dict, root: dict, complete: bool):
+        self.path = path
+        self.metadata = metadata
+        self.root = root
+        self.format_version = int(root.get("format_version", "0"))
+        self.complete = complete
+
+    # -- records --------------------------------------------------------------
+    def _records(self) -> Iterator:
+        """Every record in file order, stopping cleanly at a cut-off tail."""
+        with open(self.path, "rb") as f:
+            reader = StreamReader(f, validate_crcs=True)
+            try:
+                yield from reader.records
+            except (McapError, EOFError, ValueError, OSError) as exc:
+                if self.complete:
+                    raise RecordingError(f"{self.path}: damaged at byte {f.tell()}: {exc}") from exc
+
+    def iter_messages(self, topics=None) -> Iterator[tuple[str, int, object]]:
+        """Yield ``(topic, log_time_ns, block)`` for every message, in file order."""
+        wanted = set(topics) if topics is not None else None
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        for record in self._records():
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                name = schemas.get(record.schema_id, "")
+                if not name.startswith(PACKAGE + "."):
+                    raise RecordingError(
+                        f"{self.path}: topic {record.topic} has schema {name!r}, "
+                        "which is not a crankpress message"
+                    )
+                channels[record.id] = (record.topic, name[len(PACKAGE) + 1 :])
+            elif isinstance(record, Message):
+                topic, message = channels[record.channel_id]
+                if wanted is not None and topic not in wanted:
+                    continue
+                try:
+                    block = codec.decode(message, record.data)
+                except Exception as exc:
+                    raise RecordingError(
+                        f"{self.path}: message {record.sequence} on {topic} "
+                        f"(log time {record.log_time} ns) cannot be decoded: {exc}"
+                    ) from exc
+                yield topic, record.log_time, block
+
+    def blocks(self, topic: str) -> list:
+        """All blocks of one topic, in order."""
+        return [block for _, _, block in self.iter_messages([topic])]
+
+    def attachments(self) -> dict[str, tuple[str, bytes]]:
+        """Attachment name -> (media type, bytes)."""
+        if self.complete:
+            with open(self.path, "rb") as f:
+                return {
+                    a.name: (a.media_type, bytes(a.data)) for a in make_reader(f).iter_attachments()
+                }
+        return {
+            r.name: (r.media_type, bytes(r.data))
+            for r in self._records()
+            if isinstance(r, Attachment)
+        }
+
+    def topics(self) -> list[TopicInfo]:
+        """Topics with their message type and count (from the summary when complete)."""
+        if self.complete:
+            with open(self.path, "rb") as f:
+                summary = make_reader(f).get_summary()
+            counts = summary.statistics.channel_message_counts if summary.statistics else {}
+            return sorted(
+                (
+                    TopicInfo(
+                        ch.topic,
+                        summary.schemas[ch.schema_id].name.rsplit(".", 1)[-1],
+                        counts.get(ch.id, 0),
+                    )
+                    for ch in summary.channels.values()
+                ),
+                key=lambda t: t.topic,
+            )
+        counts: dict[str, list] = {}
+        for topic, _, block in self.iter_messages():
+            entry = counts.setdefault(topic, [type(block).__name__, 0])
+            entry[1] += 1
+        return sorted((TopicInfo(t, m, c) for t, (m, c) in counts.items()), key=lambda t: t.topic)
+
+    def time_range_ns(self) -> tuple[int, int]:
+        """First and last message log time, ns."""
+        if self.complete:
+            with open(self.path, "rb") as f:
+                stats = make_reader(f).get_summary().statistics
+            return stats.message_start_time, stats.message_end_time
+        times = [t for _, t, _ in self.iter_messages()]
+        return (min(times), max(times)) if times else (0, 0)
+
+
+def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
+    """Read metadata records from the start; tell whether a footer ends the file."""
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            raise RecordingError(
+                f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)"
+            )
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(max(size - len(MCAP_MAGIC), 0))
+        complete = size > 2 * len(MCAP_MAGIC) and f.read() == MCAP_MAGIC
+        f.seek(0)
+        metadata, root, profile = {}, None, ""
+        reader = StreamReader(f)
+        try:
+            for record in reader.records:
+                if type(record).__name__ == "Header":
+                    profile = record.profile
+                elif isinstance(record, Metadata):
+                    if record.name == ROOT_METADATA:
+                        root = dict(record.metadata)
+                    elif record.name.startswith(SECTION_PREFIX):
+                        section = record.name[len(SECTION_PREFIX) :]
+                        metadata[section] = json.loads(record.metadata["json"])
+                elif isinstance(record, (Message, Channel, Footer)):
+                    break
+        except (McapError, EOFError, ValueError) as exc:
+            if root is None:
+                raise IncompleteRecordingError(
+                    f"{path}: cut off or damaged near byte {f.tell()} before any data ({exc})"
+                ) from exc
+    if root is None:
+        raise RecordingError(
+            f"{path}: an MCAP file, but not a crankpress recording (profile {profile!r}, "
+            f"no '{ROOT_METADATA}' metadata record)"
+        )
+    return metadata, root, complete, profile
+
+
+def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
+    """Open a crankpress recording.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file.
+    allow_incomplete : bool
+        Read a file that was cut off (no summary) up to its last complete chunk instead
+        of raising :class:`IncompleteRecordingError`.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    metadata, root, complete, _ = _scan_head(path)
+    version = int(root.get("format_version", "0"))
+    if version > FORMAT_VERSION:
+        raise RecordingError(
+            f"{path}: recording format version {version} is newer than this crankpress "
+            f"reads ({FORMAT_VERSION}); upgrade crankpress"
+        )
+    if not complete and not allow_incomplete:
+        raise IncompleteRecordingError(
+            f"{path}: the recording was cut off before it was finished (no summary at the "
+            f"end); run `crankpress recover {path} -o FIXED.mcap` to rewrite it whole"
+        )
+    return Recording(path, metadata, root, complete)

@@ -1,0 +1,181 @@
+"""MCAP recorder: writes typed blocks losslessly as they arrive.
+
+Layout of a recording (full description in docs/recording-format.md): header, then the
+metadata records and attachments (written first, so they survive a crash), then zstd
+chunks holding at most ``chunk_s`` seconds of data each, then the summary. Each chunk is
+flushed to the operating system as soon as it is complete, so a recorder killed at any
+moment leaves a file readable up to its last complete chunk (see
+:func:`crankpress.acquire.recover.recover`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import mcap
+from mcap.writer import CompressionType, Writer
+
+from .. import FORMAT_VERSION, __version__
+from ..conventions import ns_from_s
+from . import codec
+from .schema import file_descriptor_set_bytes, full_name
+
+#: MCAP header profile of crankpress recordings.
+PROFILE = "crankpress"
+#: Name of the metadata record that identifies a crankpress recording.
+ROOT_METADATA = "crankpress"
+#: Prefix of the metadata records holding JSON sections (engine, sensors, ...).
+SECTION_PREFIX = "crankpress."
+
+
+class RecordingExistsError(FileExistsError):
+    """The output file exists; recordings are never overwritten unless asked."""
+
+
+class Recorder:
+    """Write blocks into a new MCAP recording.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file. It must not exist unless ``overwrite`` is true.
+    metadata : dict
+        JSON-able sections (``{"engine": {...}, "test_point": {...}}``); each becomes a
+        metadata record ``crankpress.<section>`` with the JSON text under key ``json``.
+    attachments : list of (name, media_type, bytes), optional
+        Tables stored whole in the file (e.g. ``encoder.json``).
+    chunk_s : float
+        Longest span of log time in one chunk, s; a chunk is also closed past
+        ``max_chunk_bytes`` of message data.
+    overwrite : bool
+        Allow replacing an existing file.
+
+    Examples
+    --------
+    >>> with Recorder("run.mcap", metadata={"test_point": {"speed_rpm": 1000}}) as rec:
+    ...     for block in source.blocks():
+    ...         rec.write(block)
+    """
+
+    def __init__(
+        self,
+        path,
+        metadata: dict | None = None,
+        attachments: list | None = None,
+        *,
+        chunk_s: float = 1.0,
+        max_chunk_bytes: int = 64 * 1024 * 1024,
+        overwrite: bool = False,
+    ):
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise RecordingExistsError(
+                f"{self.path} exists; crankpress never overwrites a recording "
+                "(choose another -o name, or pass --overwrite)"
+            )
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = open(self.path, "wb" if overwrite else "xb")
+        self._writer = Writer(
+            self._stream,
+            chunk_size=2**62,  # chunks are closed by time and size below
+            compression=CompressionType.ZSTD,
+        )
+        self._chunk_ns = int(chunk_s * 1e9)
+        self._max_chunk_bytes = max_chunk_bytes
+        self._chunk_t0: int | None = None
+        self._chunk_bytes = 0
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._sequence: dict[int, int] = {}
+        self.message_count = 0
+        self.bytes_written = 0
+        self._closed = False
+        self._writer.start(profile=PROFILE, library=f"crankpress {__version__}; mcap {mcap.__version__}")
+        root = {
+            "format_version": str(FORMAT_VERSION),
+            "writer": f"crankpress {__version__}",
+            "sections": ",".join(sorted((metadata or {}).keys())),
+        }
+        self._writer.add_metadata(ROOT_METADATA, root)
+        for section, value in (metadata or {}).items():
+            text = json.dumps(value, sort_keys=True, allow_nan=True)
+            self._writer.add_metadata(SECTION_PREFIX + section, {"json": text})
+        for name, media_type, data in attachments or []:
+            self.add_attachment(name, media_type, data)
+        self._stream.flush()
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, time_s: float = 0.0):
+        """Store a table (bytes) whole in the recording."""
+        t = ns_from_s(time_s)
+        self._writer.add_attachment(
+            create_time=t, log_time=t, name=name, media_type=media_type, data=bytes(data)
+        )
+
+    def _channel(self, topic: str, message: str) -> int:
+        known = self._channels.get(topic)
+        if known is not None:
+            channel_id, known_message = known
+            if known_message != message:
+                raise ValueError(
+                    f"topic {topic} carries {known_message}; refusing a {message} on it"
+                )
+            return channel_id
+        if message not in self._schema_ids:
+            self._schema_ids[message] = self._writer.register_schema(
+                name=full_name(message), encoding="protobuf", data=file_descriptor_set_bytes()
+            )
+        channel_id = self._writer.register_channel(
+            topic=topic, message_encoding="protobuf", schema_id=self._schema_ids[message]
+        )
+        self._channels[topic] = (channel_id, message)
+        self._sequence[channel_id] = 0
+        return channel_id
+
+    def write(self, block) -> None:
+        """Append one block (its topic and log time follow from the block itself)."""
+        topic = codec.topic_for(block)
+        channel_id = self._channel(topic, codec.message_name(block))
+        data = codec.encode(block)
+        log_time = max(ns_from_s(block.time_s), 0)
+        if self._chunk_t0 is not None and (
+            log_time - self._chunk_t0 >= self._chunk_ns
+            or self._chunk_bytes + len(data) > self._max_chunk_bytes
+        ):
+            self.flush()
+        if self._chunk_t0 is None:
+            self._chunk_t0 = log_time
+        seq = self._sequence[channel_id]
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(
+            channel_id=channel_id, log_time=log_time, data=data, publish_time=log_time, sequence=seq
+        )
+        self._chunk_bytes += len(data)
+        self.bytes_written += len(data)
+        self.message_count += 1
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand it to the operating system."""
+        self._writer.flush()
+        self._chunk_t0 = None
+        self._chunk_bytes = 0
+
+    def close(self) -> None:
+        """Write the summary and close the file; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            self._stream.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,1 @@
+"""The simulated engine test bed: the built-in default source."""

@@ -1,0 +1,52 @@
+"""The ``crankpress`` command: one subcommand per job, each with its own --help."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+
+DESCRIPTION = """\
+crankpress - acquisition, processing and cylinder-pressure reconstruction for engine
+test beds. Everything runs on the built-in simulated test bed when no hardware is present.
+
+typical session:
+  crankpress record --rpm 1000 --load 10 --cycles 400 -o recordings/nominal.mcap
+  crankpress info recordings/nominal.mcap
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered."""
+    from .acquire.commands import COMMANDS as ACQUIRE
+
+    parser = argparse.ArgumentParser(
+        prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for add in ACQUIRE:
+        add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status."""
+    from .acquire.reader import RecordingError
+    from .acquire.recorder import RecordingExistsError
+    from .acquire.sources import SourceError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (RecordingError, RecordingExistsError, SourceError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,76 @@
+"""Conventions shared by every stage of crankpress; nothing else defines them.
+
+Crank angle
+    Degrees. 0 deg is the firing TDC of cylinder 1. One engine cycle is 720 deg.
+    Cylinder ``c`` (1-based) fires at ``FIRING_TDC_DEG[c - 1]`` within the cycle.
+    Cycle ``k`` of cylinder ``c`` is the 720 deg window centred on that cylinder's
+    firing TDC at ``720 k + FIRING_TDC_DEG[c - 1]``: intake BDC at local -180 deg,
+    firing TDC at 0, expansion BDC at +180. Engine cycle ``k`` is the set of these
+    windows for all cylinders (its firing TDCs at 720 k + 0, 240, 480 deg).
+Cylinder-local angle
+    ``theta_local_deg = wrap(theta_deg - FIRING_TDC_DEG[c])`` in ``[-360, 360)``:
+    0 = that cylinder's firing TDC, -180 = its intake BDC, +180 = its expansion BDC.
+Time
+    Counter ticks of the 80 MHz timebase are the sample-accurate clock of a recording.
+    MCAP ``log_time`` is integer nanoseconds since the recording's start trigger.
+Units at the API edge
+    bar, deg, rpm, Nm, rad/s, rad/s^2, s, V, J, kg m^2; each field name carries its unit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: One engine cycle (four-stroke), deg.
+CYCLE_DEG = 720.0
+#: One crank revolution, deg.
+REV_DEG = 360.0
+#: Default number of cylinders.
+N_CYLINDERS = 3
+#: Firing TDC of each cylinder in the cycle, deg (firing order 1-2-3).
+FIRING_TDC_DEG = (0.0, 240.0, 480.0)
+#: Firing order, 1-based cylinder numbers.
+FIRING_ORDER = (1, 2, 3)
+#: Counter timebase of the test bed's counter card, Hz.
+COUNTER_TIMEBASE_HZ = 80_000_000
+#: Width of the free-running counters, bits.
+COUNTER_BITS = 32
+#: Marks of the fine encoder track per revolution.
+ENCODER_PPR = 360
+#: Pressure in Pa per bar.
+PA_PER_BAR = 1.0e5
+#: Nanoseconds per second (MCAP log_time unit).
+NS_PER_S = 1_000_000_000
+
+
+def rpm_to_rad_s(speed_rpm: float) -> float:
+    """Crank speed in rad/s from rpm."""
+    return speed_rpm * 2.0 * math.pi / 60.0
+
+
+def rad_s_to_rpm(omega_rad_s):
+    """Crank speed in rpm from rad/s (scalar or array)."""
+    return omega_rad_s * 60.0 / (2.0 * math.pi)
+
+
+def wrap_local_deg(theta_deg):
+    """Wrap an angle (deg) into the cylinder-local range [-360, 360)."""
+    return np.mod(np.asarray(theta_deg) + 360.0, CYCLE_DEG) - 360.0
+
+
+def cycle_of(theta_deg, cylinder: int = 1, firing_tdc=FIRING_TDC_DEG):
+    """Cycle number of ``cylinder`` (1-based) whose 720 deg window holds ``theta_deg``."""
+    shifted = np.asarray(theta_deg) - firing_tdc[cylinder - 1] + 360.0
+    return np.floor(shifted / CYCLE_DEG).astype(np.int64)
+
+
+def firing_tdc_deg(cycle, cylinder: int, firing_tdc=FIRING_TDC_DEG) -> float:
+    """Crank angle (deg) of the firing TDC of ``cylinder`` (1-based) in ``cycle``."""
+    return CYCLE_DEG * cycle + firing_tdc[cylinder - 1]
+
+
+def ns_from_s(time_s: float) -> int:
+    """MCAP log_time (integer ns) from seconds since the start trigger."""
+    return int(round(time_s * NS_PER_S))

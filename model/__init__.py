@@ -1,0 +1,1 @@
+"""crankpress.model: not yet implemented (see the open issues)."""

@@ -1,0 +1,1 @@
+"""crankpress.process: not yet implemented (see the open issues)."""

@@ -1,0 +1,33 @@
+"""The wheel installs only under `crankpress` (no generic top-level names) and the CLI answers."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_wheel_top_level_names(tmp_path):
+    subprocess.run(
+        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(tmp_path), str(ROOT)],
+        check=True, capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("crankpress-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert top == {"crankpress"}
+    for stage in ("acquire", "process", "model", "viz"):
+        assert f"crankpress/{stage}/__init__.py" in names
+    assert "crankpress/acquire/sim/testbed.py" in names
+    assert not any("tests/" in n or n.startswith("bench") for n in names)
+
+
+@pytest.mark.parametrize("cmd", [[], ["record"], ["info"], ["recover"], ["sim-config"]])
+def test_help_of_every_command(cmd):
+    out = subprocess.run([sys.executable, "-m", "crankpress", *cmd, "--help"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "usage: crankpress" in out.stdout
+    assert len(out.stdout) > 300  # an explanation, not just a usage line

@@ -1,0 +1,1 @@
+"""crankpress.viz: not yet implemented (see the open issues)."""
