@@ -36,7 +36,8 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
     viewer). They are not critical: an exception in one is reported in the summary and
     that listener is dropped, while the recording goes on.
     """
-    metadata = dict(source.metadata())
+    metadata = {"source": {"name": source.name}}
+    metadata.update(source.metadata())
     metadata.update(extra_metadata or {})
     summary = RecordSummary(path=Path(path))
     live = list(listeners)

@@ -15,11 +15,11 @@ import os
 from pathlib import Path
 
 import mcap
-from mcap.writer import CompressionType, Writer
 
 from .. import FORMAT_VERSION, __version__
 from ..conventions import ns_from_s
 from . import codec
+from .mcap_writer import LevelledWriter
 from .schema import file_descriptor_set_bytes, full_name
 
 #: MCAP header profile of crankpress recordings.
@@ -51,6 +51,8 @@ class Recorder:
         ``max_chunk_bytes`` of message data.
     overwrite : bool
         Allow replacing an existing file.
+    zstd_level : int
+        zstd compression level of the chunks (1: fast enough for 40 MB/s on one core).
 
     Examples
     --------
@@ -68,6 +70,7 @@ class Recorder:
         chunk_s: float = 1.0,
         max_chunk_bytes: int = 64 * 1024 * 1024,
         overwrite: bool = False,
+        zstd_level: int = 1,
     ):
         self.path = Path(path)
         if self.path.exists() and not overwrite:
@@ -78,10 +81,10 @@ class Recorder:
         if self.path.parent and not self.path.parent.exists():
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb" if overwrite else "xb")
-        self._writer = Writer(
+        self._writer = LevelledWriter(
             self._stream,
             chunk_size=2**62,  # chunks are closed by time and size below
-            compression=CompressionType.ZSTD,
+            zstd_level=zstd_level,
         )
         self._chunk_ns = int(chunk_s * 1e9)
         self._max_chunk_bytes = max_chunk_bytes

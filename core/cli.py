@@ -12,6 +12,7 @@ crankpress - acquisition, processing and cylinder-pressure reconstruction for en
 test beds. Everything runs on the built-in simulated test bed when no hardware is present.
 
 typical session:
+  crankpress demo                      # the whole job on the simulated test bed
   crankpress record --rpm 1000 --load 10 --cycles 400 -o recordings/nominal.mcap
   crankpress info recordings/nominal.mcap
 """
@@ -20,12 +21,14 @@ typical session:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     from .acquire.commands import COMMANDS as ACQUIRE
+    from .demo import add_demo
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    add_demo(sub)
     for add in ACQUIRE:
         add(sub)
     return parser

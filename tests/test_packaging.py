@@ -25,7 +25,7 @@ def test_wheel_top_level_names(tmp_path):
     assert not any("tests/" in n or n.startswith("bench") for n in names)
 
 
-@pytest.mark.parametrize("cmd", [[], ["record"], ["info"], ["recover"], ["sim-config"]])
+@pytest.mark.parametrize("cmd", [[], ["demo"], ["record"], ["info"], ["recover"], ["sim-config"]])
 def test_help_of_every_command(cmd):
     out = subprocess.run([sys.executable, "-m", "crankpress", *cmd, "--help"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

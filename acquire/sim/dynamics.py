@@ -1,0 +1,306 @@
+"""Numba kernels of the simulated crank train (time domain, fixed-step RK4).
+
+State vector ``y`` (float64[6]): engine angle (rad, convention frame), engine speed
+(rad/s), dyno angle (rad), dyno speed (rad/s), dyno torque (N m, first-order lag of the
+PI command), PI integrator (N m).
+
+Engine side (Lagrange, variable reciprocating inertia)::
+
+    J(theta) alpha + 0.5 J'(theta) omega^2 = T_gas - T_friction(omega) + T_coupling
+    J(theta) = J0 + sum_c m (dx_c/dtheta)^2
+    T_coupling = k (theta_d - theta_e) + c (omega_d - omega_e)
+
+Dyno side: ``J_d alpha_d = -T_coupling - T_dyno``; ``T_dyno`` follows
+``integrator + Kp (omega_d - omega_set)`` with time constant ``tau``.
+
+The integrator writes the state of every step into ``out`` (7 rows: theta_e, omega_e,
+alpha_e, theta_d, omega_d, T_dyno, integrator); the other kernels interpolate that
+record (cubic Hermite, using the derivative column) to find edge times, ADC sample
+angles and the 1 deg truth grid. Cylinder pressure comes from per-cycle tables over the
+local angle ``-360..360`` deg, for a window of cycles ``k0 .. k0 + n_win - 1``.
+
+Arrays in, arrays out; the Python side (testbed.py) owns the bookkeeping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# indices into the parameter vector
+P_J0, P_MREC, P_R, P_LAM, P_AREA, P_PCC = 0, 1, 2, 3, 4, 5
+P_K, P_C, P_JD, P_KP, P_KI, P_TAU, P_OMSET = 6, 7, 8, 9, 10, 11, 12
+P_F0, P_F1, P_F2, P_VD, P_TSTEP = 13, 14, 15, 16, 17
+N_PARAMS = 18
+
+RAD2DEG = 180.0 / math.pi
+DEG2RAD = math.pi / 180.0
+
+
+@numba.njit(cache=True)
+def _pressure_bar(theta_deg, c, tdc_deg, tabs, k0, step_deg):
+    """Linear interpolation of cylinder ``c``'s pressure table at angle ``theta_deg``."""
+    rel = theta_deg - tdc_deg[c] + 360.0
+    k = math.floor(rel / 720.0)
+    x = (rel - 720.0 * k) / step_deg
+    i = int(x)
+    n_th = tabs.shape[2]
+    if i > n_th - 2:
+        i = n_th - 2
+    if i < 0:
+        i = 0
+    f = x - i
+    kk = int(k) - k0
+    if kk < 0:
+        kk = 0
+    elif kk >= tabs.shape[0]:
+        kk = tabs.shape[0] - 1
+    return tabs[kk, c, i] * (1.0 - f) + tabs[kk, c, i + 1] * f
+
+
+@numba.njit(cache=True)
+def _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, dy):
+    """Right-hand side of the crank-train ODE into ``dy``."""
+    th = y[0]
+    om = y[1]
+    r = p[P_R]
+    lam = p[P_LAM]
+    m = p[P_MREC]
+    gain = 1.0e5 * p[P_AREA]
+    st = math.sin(th)
+    ct = math.cos(th)
+    th_deg = th * RAD2DEG
+    j = p[P_J0]
+    jp = 0.0
+    tg = 0.0
+    for c in range(tdc_deg.shape[0]):
+        sn = st * cos_tdc[c] - ct * sin_tdc[c]  # sin(th - tdc)
+        cs = ct * cos_tdc[c] + st * sin_tdc[c]  # cos(th - tdc)
+        q = math.sqrt(1.0 - lam * lam * sn * sn)
+        x1 = r * sn * (1.0 + lam * cs / q)
+        u = sn * cs
+        x2 = r * cs + r * lam * ((cs * cs - sn * sn) / q + lam * lam * u * u / (q * q * q))
+        j += m * x1 * x1
+        jp += 2.0 * m * x1 * x2
+        pc = _pressure_bar(th_deg, c, tdc_deg, tabs, k0, p[P_TSTEP])
+        tg += (pc - p[P_PCC]) * gain * x1
+    nk = om * (30.0 / math.pi) / 1000.0
+    tf = (p[P_F0] + p[P_F1] * nk + p[P_F2] * nk * nk) * 1.0e5 * p[P_VD] / (4.0 * math.pi)
+    tc = p[P_K] * (y[2] - th) + p[P_C] * (y[3] - om)
+    dy[0] = om
+    dy[1] = (tg - tf + tc - 0.5 * jp * om * om) / j
+    dy[2] = y[3]
+    dy[3] = (-tc - y[4]) / p[P_JD]
+    err = y[3] - p[P_OMSET]
+    dy[4] = (y[5] + p[P_KP] * err - y[4]) / p[P_TAU]
+    dy[5] = p[P_KI] * err
+
+
+@numba.njit(cache=True)
+def _integrate(y, h, n_steps, theta_stop_rad, p, tdc_deg, tabs, k0, out):
+    """Integrate up to ``n_steps`` RK4 steps of ``h`` s; stop after ``theta >= stop``.
+
+    ``y`` is updated in place. ``out[:, 0]`` receives the initial state, ``out[:, i]``
+    the state after step ``i``. Returns the number of steps taken.
+    """
+    cos_tdc = np.cos(tdc_deg * DEG2RAD)
+    sin_tdc = np.sin(tdc_deg * DEG2RAD)
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    yt = np.empty(6)
+    _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k1)
+    out[0, 0] = y[0]
+    out[1, 0] = y[1]
+    out[2, 0] = k1[1]
+    out[3, 0] = y[2]
+    out[4, 0] = y[3]
+    out[5, 0] = y[4]
+    out[6, 0] = y[5]
+    n = 0
+    while n < n_steps:
+        for i in range(6):
+            yt[i] = y[i] + 0.5 * h * k1[i]
+        _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k2)
+        for i in range(6):
+            yt[i] = y[i] + 0.5 * h * k2[i]
+        _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k3)
+        for i in range(6):
+            yt[i] = y[i] + h * k3[i]
+        _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k4)
+        for i in range(6):
+            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k1)
+        n += 1
+        out[0, n] = y[0]
+        out[1, n] = y[1]
+        out[2, n] = k1[1]
+        out[3, n] = y[2]
+        out[4, n] = y[3]
+        out[5, n] = y[4]
+        out[6, n] = y[5]
+        if y[0] >= theta_stop_rad:
+            break
+    return n
+
+
+@numba.njit(cache=True)
+def _rk4_partial(y, h, p, tdc_deg, tabs, k0):
+    """One RK4 step of arbitrary length ``h`` (lands the state on the trigger)."""
+    cos_tdc = np.cos(tdc_deg * DEG2RAD)
+    sin_tdc = np.sin(tdc_deg * DEG2RAD)
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    yt = np.empty(6)
+    _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k1)
+    for i in range(6):
+        yt[i] = y[i] + 0.5 * h * k1[i]
+    _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k2)
+    for i in range(6):
+        yt[i] = y[i] + 0.5 * h * k2[i]
+    _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k3)
+    for i in range(6):
+        yt[i] = y[i] + h * k3[i]
+    _rhs(yt, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, k4)
+    for i in range(6):
+        y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@numba.njit(cache=True)
+def _integrate_disc(y, h, n_steps, j_kg_m2, coulomb, viscous, aero, out):
+    """Coast-down disc under friction ``Tc + b w + a w^2``; stop once ``w <= 0``.
+
+    ``y`` = [theta (rad), omega (rad/s)], updated in place; ``out`` has rows theta,
+    omega, alpha. Returns the number of steps taken.
+    """
+    out[0, 0] = y[0]
+    out[1, 0] = y[1]
+    w = max(y[1], 0.0)
+    out[2, 0] = -(coulomb + viscous * w + aero * w * w) / j_kg_m2
+    n = 0
+    while n < n_steps:
+        th = y[0]
+        om = y[1]
+        a1 = -(coulomb + viscous * om + aero * om * om) / j_kg_m2
+        o2 = om + 0.5 * h * a1
+        a2 = -(coulomb + viscous * o2 + aero * o2 * o2) / j_kg_m2
+        o3 = om + 0.5 * h * a2
+        a3 = -(coulomb + viscous * o3 + aero * o3 * o3) / j_kg_m2
+        o4 = om + h * a3
+        a4 = -(coulomb + viscous * o4 + aero * o4 * o4) / j_kg_m2
+        y[0] = th + h / 6.0 * (om + 2.0 * o2 + 2.0 * o3 + o4)
+        y[1] = om + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        n += 1
+        w = max(y[1], 0.0)
+        out[0, n] = y[0]
+        out[1, n] = y[1]
+        out[2, n] = -(coulomb + viscous * w + aero * w * w) / j_kg_m2
+        if y[1] <= 0.0:
+            break
+    return n
+
+
+@numba.njit(cache=True)
+def _hermite(y0, y1, d0, d1, h, s):
+    """Cubic Hermite value and derivative (per unit time) at fraction ``s`` of a step."""
+    s2 = s * s
+    s3 = s2 * s
+    v = ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * d0
+         + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * d1)
+    dv = ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * h * d0
+          + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * h * d1) / h
+    return v, dv
+
+
+@numba.njit(cache=True)
+def _theta_at_times(t_rel, h, n_rows, th, om):
+    """Crank angle (rad) at times ``t_rel`` (s after row 0) by cubic Hermite."""
+    out = np.empty(t_rel.shape[0])
+    for q in range(t_rel.shape[0]):
+        x = t_rel[q] / h
+        i = int(math.floor(x))
+        if i > n_rows - 2:
+            i = n_rows - 2
+        if i < 0:
+            i = 0
+        v, _ = _hermite(th[i], th[i + 1], om[i], om[i + 1], h, x - i)
+        out[q] = v
+    return out
+
+
+@numba.njit(cache=True)
+def _crossing_times(targets, h, n_rows, th, om, out_t):
+    """Times (s after row 0) at which ``th`` passes each sorted target angle (rad).
+
+    Targets beyond the record are left unfilled; returns how many were found.
+    """
+    i = 0
+    found = 0
+    for q in range(targets.shape[0]):
+        tg = targets[q]
+        while i < n_rows - 1 and th[i + 1] < tg:
+            i += 1
+        if i >= n_rows - 1 or th[i] > tg + 1e-12 or th[i + 1] < tg:
+            break
+        y0 = th[i]
+        y1 = th[i + 1]
+        s = (tg - y0) / (y1 - y0) if y1 > y0 else 0.0
+        lo = 0.0
+        hi = 1.0
+        for _ in range(8):
+            v, dv = _hermite(y0, y1, om[i], om[i + 1], h, s)
+            f = v - tg
+            if f > 0.0:
+                hi = s
+            else:
+                lo = s
+            if dv > 0.0:
+                s_new = s - f / (dv * h)
+            else:
+                s_new = 0.5 * (lo + hi)
+            if s_new <= lo or s_new >= hi:
+                s_new = 0.5 * (lo + hi)
+            if abs(s_new - s) < 1e-14:
+                s = s_new
+                break
+            s = s_new
+        out_t[q] = (i + s) * h
+        found += 1
+    return found
+
+
+@numba.njit(cache=True)
+def _truth_at_angles(targets, t_rel, h, rec, p, tdc_deg, tabs, k0, out_om, out_al):
+    """Engine speed and acceleration (ODE right-hand side) at crossing times."""
+    cos_tdc = np.cos(tdc_deg * DEG2RAD)
+    sin_tdc = np.sin(tdc_deg * DEG2RAD)
+    y = np.empty(6)
+    dy = np.empty(6)
+    n_rows = rec.shape[1]
+    for q in range(targets.shape[0]):
+        x = t_rel[q] / h
+        i = int(math.floor(x))
+        if i > n_rows - 2:
+            i = n_rows - 2
+        s = x - i
+        om, _ = _hermite(rec[1, i], rec[1, i + 1], rec[2, i], rec[2, i + 1], h, s)
+        y[0] = targets[q]
+        y[1] = om
+        for r in range(4):
+            y[2 + r] = rec[3 + r, i] * (1.0 - s) + rec[3 + r, i + 1] * s
+        _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, dy)
+        out_om[q] = om
+        out_al[q] = dy[1]
+
+
+@numba.njit(cache=True)
+def _pressures_at(theta_deg, tdc_deg, tabs, k0, step_deg, out):
+    """Absolute pressure (bar) of every cylinder at each angle, into ``out (n, n_cyl)``."""
+    for q in range(theta_deg.shape[0]):
+        for c in range(tdc_deg.shape[0]):
+            out[q, c] = _pressure_bar(theta_deg[q], c, tdc_deg, tabs, k0, step_deg)

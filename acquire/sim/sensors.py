@@ -1,0 +1,136 @@
+"""Sensor models of the simulated test bed: encoder, counters, piezo, manifold, ADC.
+
+All functions are vectorised numpy; randomness comes in through explicit arrays or
+``numpy.random.Generator`` arguments so that a seed fixes every value.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "encoder_error_pattern_deg",
+    "mark_angles_deg",
+    "latch_ticks",
+    "unwrap_ticks",
+    "piezo_volts",
+    "manifold_volts",
+    "adc_codes",
+]
+
+
+def encoder_error_pattern_deg(ppr: int, rms_deg: float, seed: int,
+                              harmonic_fraction: float = 0.6, n_harmonics: int = 4):
+    """Fixed angular error of each fine-track mark, deg (zero mean, given RMS).
+
+    Low harmonics of the revolution (eccentricity, disc wobble) plus a mark-to-mark
+    random part, drawn from ``seed`` alone so the same encoder appears in every
+    recording. The sign is chosen so that mark 0 lies *after* the exact 1-ppr index
+    edge (``e_0 > 0``): counting marks from the index edge is then unambiguous.
+
+    Returns
+    -------
+    ndarray (ppr,)
+        ``e_k``; mark ``k`` sits at ``k * 360/ppr + e_k`` deg.
+    """
+    rng = np.random.default_rng(seed)
+    k = np.arange(ppr)
+    amp = rng.standard_normal(n_harmonics) / np.arange(1, n_harmonics + 1)
+    phase = rng.uniform(0.0, 2.0 * np.pi, n_harmonics)
+    harm = np.zeros(ppr)
+    for i in range(n_harmonics):
+        harm += amp[i] * np.cos(2.0 * np.pi * (i + 1) * k / ppr + phase[i])
+    rand = rng.standard_normal(ppr)
+    harm -= harm.mean()
+    rand -= rand.mean()
+    hf = float(np.clip(harmonic_fraction, 0.0, 1.0))
+    e = (np.sqrt(hf) * harm / max(harm.std(), 1e-300)
+         + np.sqrt(1.0 - hf) * rand / max(rand.std(), 1e-300))
+    e -= e.mean()
+    std = e.std()
+    e = e * (rms_deg / std) if std > 0 else e * 0.0
+    if e[0] < 0.0:
+        e = -e
+    return e
+
+
+def mark_angles_deg(error_deg: np.ndarray) -> np.ndarray:
+    """True angle (deg) of each fine-track mark within a revolution."""
+    ppr = error_deg.shape[0]
+    return np.arange(ppr) * (360.0 / ppr) + error_deg
+
+
+def latch_ticks(t_s, start_ticks: int, timebase_hz: float, bits: int = 32) -> np.ndarray:
+    """Free-running counter value latched at edge times ``t_s`` (s after the trigger).
+
+    ``(start_ticks + floor(t * timebase)) mod 2**bits``, as uint32 (bits <= 32).
+    """
+    ticks = np.floor(np.asarray(t_s, dtype=np.float64) * timebase_hz).astype(np.int64)
+    return ((ticks + int(start_ticks)) % (1 << bits)).astype(np.uint32)
+
+
+def unwrap_ticks(ticks, bits: int = 32, initial: int = 0) -> np.ndarray:
+    """Unwrap latched counter values to int64 ticks since the first value.
+
+    Each step is ``(b - a) mod 2**bits`` (valid while consecutive edges are less than
+    one counter period apart: 53.7 s at 80 MHz, 32 bits).
+
+    Parameters
+    ----------
+    ticks : array of unsigned int
+        Consecutive latched values.
+    bits : int
+        Counter width.
+    initial : int
+        Value assigned to the first entry.
+    """
+    v = np.asarray(ticks).astype(np.int64)
+    out = np.empty(v.shape[0], dtype=np.int64)
+    if v.shape[0] == 0:
+        return out
+    d = np.mod(np.diff(v), 1 << bits)
+    out[0] = initial
+    np.cumsum(d, out=out[1:])
+    out[1:] += initial
+    return out
+
+
+def piezo_volts(p_bar, p_reset_bar, t_s, bar_per_volt, gain_rel, drift_bar_per_s,
+                noise_bar, clip_v, noise_std) -> np.ndarray:
+    """Charge-amplifier output of one piezo transducer, V.
+
+    Relative signal reset at the trigger (0 V at the pressure present then), true
+    gain ``(1 + gain_rel) / bar_per_volt``, linear drift and white noise.
+
+    Parameters
+    ----------
+    p_bar : ndarray
+        Absolute cylinder pressure at the sample times, bar.
+    p_reset_bar : float
+        Cylinder pressure at the trigger (charge amplifier reset), bar.
+    t_s : ndarray
+        Sample times, s after the trigger.
+    noise_std : ndarray
+        Standard-normal draws, one per sample.
+    """
+    rel = (p_bar - p_reset_bar) * (1.0 + gain_rel) + drift_bar_per_s * t_s
+    volts = (rel + noise_bar * noise_std) / bar_per_volt
+    return np.clip(volts, -clip_v, clip_v)
+
+
+def manifold_volts(p_man_bar, theta_deg, t_s, cfg, noise_std, phase_rad=0.0):
+    """Absolute manifold sensor output, V: mean pressure, firing pulsation, noise.
+
+    The pulsation has three periods per 720 deg cycle (firing frequency of the
+    three-cylinder engine) and amplitude ``cfg.pulsation_bar``.
+    """
+    p = (p_man_bar + cfg.pulsation_bar * np.sin(2.0 * np.pi * theta_deg / 240.0 + phase_rad)
+         + cfg.noise_bar * noise_std)
+    return (p - cfg.offset_bar) / cfg.bar_per_volt
+
+
+def adc_codes(volts, bits: int = 14, range_v: float = 10.0) -> np.ndarray:
+    """Bipolar ADC: ``round(V / (2 range) * 2**bits)`` clipped to the code range, int16."""
+    full = 1 << bits
+    codes = np.rint(np.asarray(volts) * (full / (2.0 * range_v)))
+    return np.clip(codes, -(full // 2), full // 2 - 1).astype(np.int16)
