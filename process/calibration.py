@@ -1,0 +1,171 @@
+"""Encoder calibration from a coast-down recording (method.md section 3).
+
+The degree marks are not equally spaced; each carries a fixed angular error that repeats
+every revolution. On the coast-down rig (a disc of known inertia coasting to rest under
+smooth friction) the 1-ppr marks are taken as exact: a spline through the 1-ppr
+times predicts when each ideal 1-deg position is passed, the difference to the measured
+edge time is that mark's error (converted to angle with the local speed), and the cyclic
+mean over the revolutions is the calibration table. Stored as plain JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.interpolate
+
+from .. import __version__
+from .edges import EdgeState, edges_step
+from .revolutions import RevolutionState, revolutions_step
+
+CALIBRATION_KIND = "crankpress.encoder_calibration"
+CALIBRATION_VERSION = 1
+#: Degree of the spline through the 1-ppr times. The paper uses a cubic; a quintic
+#: recovers the simulator's pattern 20x better (residual 0.3 % instead of 7 % of the
+#: pattern RMS on the default coast-down, see docs/processing.md).
+SPLINE_DEGREE = 5
+
+
+class CalibrationError(ValueError):
+    """A coast-down recording cannot give a calibration (too few revolutions, glitches)."""
+
+
+@dataclass(frozen=True)
+class EncoderCalibration:
+    """True angle of every fine-track mark within a revolution.
+
+    ``mark_deg[k]`` is the angle of mark ``k`` after the 1-ppr edge (nominally ``k``);
+    interval widths ``diff(mark_deg, append=360 + mark_deg[0])`` sum to exactly 360 deg.
+    """
+
+    mark_deg: np.ndarray
+    source: str = ""
+    revolutions_used: int = 0
+    spread_rms_deg: float = 0.0  # RMS over marks of the per-revolution scatter
+    std_error_rms_deg: float = 0.0  # RMS over marks of the standard error of the mean
+    created_by: str = f"crankpress {__version__}"
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ppr(self) -> int:
+        return int(self.mark_deg.shape[0])
+
+    @classmethod
+    def nominal(cls, ppr: int = 360) -> "EncoderCalibration":
+        """The uncalibrated table: marks exactly ``360/ppr`` apart."""
+        return cls(np.arange(ppr) * (360.0 / ppr), source="nominal (uncalibrated)")
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["mark_deg"] = [float(v) for v in self.mark_deg]
+        return json.dumps({"kind": CALIBRATION_KIND, "version": CALIBRATION_VERSION, **d}, indent=1)
+
+    def save(self, path) -> None:
+        """Write the table as JSON (never a pickle); refuses to overwrite."""
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists; choose another name for the calibration")
+        path.write_text(self.to_json())
+
+    @classmethod
+    def load(cls, path) -> "EncoderCalibration":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CalibrationError(f"{path}: not a readable calibration file ({exc})") from exc
+        if d.get("kind") != CALIBRATION_KIND:
+            raise CalibrationError(f"{path}: not a crankpress encoder calibration (kind {d.get('kind')!r})")
+        if d.get("version", 0) > CALIBRATION_VERSION:
+            raise CalibrationError(f"{path}: calibration version {d['version']} is newer than this crankpress")
+        d.pop("kind"), d.pop("version")
+        d["mark_deg"] = np.asarray(d["mark_deg"], dtype=np.float64)
+        if np.any(np.diff(d["mark_deg"]) <= 0) or not 0 <= d["mark_deg"][0] < 360 / len(d["mark_deg"]) * 2:
+            raise CalibrationError(f"{path}: mark angles are not increasing within one revolution")
+        return cls(**d)
+
+
+def collect_revolutions(blocks, ppr: int = 360):
+    """Run edge unwrapping and revolution indexing over counter blocks.
+
+    Returns ``(rev_ticks, revolutions_list)``: every 1-ppr edge (int64 ticks) and the
+    :class:`~crankpress.process.revolutions.Revolutions` outputs in order.
+    """
+    e_state, r_state = EdgeState(), RevolutionState(ppr=ppr)
+    rev_ticks, outs = [], []
+    timebase = None
+    for block in blocks:
+        e_state, edges = edges_step(e_state, block)
+        timebase = edges.timebase_hz
+        if edges.channel == "rev":
+            rev_ticks.append(edges.ticks)
+        r_state, revs = revolutions_step(r_state, edges)
+        if len(revs):
+            outs.append(revs)
+    if timebase is None:
+        raise CalibrationError("no encoder counter blocks in the recording")
+    return np.concatenate(rev_ticks) if rev_ticks else np.zeros(0, np.int64), outs, timebase
+
+
+def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float = 0.5,
+                          skip_first: int = 1, source: str = "") -> EncoderCalibration:
+    """Calibration table from the counter blocks of a coast-down.
+
+    The spline is fitted only through the revolutions faster than ``min_speed_fraction``
+    of the fastest: towards rest t(theta) turns singular and a spline through one knot per
+    revolution fails there. Of those, the outermost (spline end conditions) and the first
+    ``skip_first`` (release transient) are not used; flagged revolutions never are.
+    """
+    rev_ticks, outs, timebase = collect_revolutions(blocks, ppr)
+    if rev_ticks.shape[0] < 6:
+        raise CalibrationError(f"only {rev_ticks.shape[0]} 1-ppr edges; a coast-down needs at least 6 revolutions")
+    t_rev = rev_ticks / timebase
+    rev_s = np.diff(t_rev)
+    fast = np.nonzero(rev_s.min() / rev_s >= min_speed_fraction)[0]
+    last_knot = int(fast[-1]) + 1  # knots beyond it (the slow end, where t(theta) turns singular) are not used
+    if last_knot < 6:
+        raise CalibrationError(
+            f"only {last_knot} revolutions above {min_speed_fraction:.0%} of the top speed; "
+            "spin the coast-down disc faster or lower min_speed_fraction"
+        )
+    knots_deg = np.arange(last_knot + 1) * 360.0
+    spline = scipy.interpolate.make_interp_spline(knots_deg, t_rev[: last_knot + 1], k=SPLINE_DEGREE)
+    estimates = []
+    for revs in outs:
+        for i in range(len(revs)):
+            r = int(revs.index[i])
+            if not revs.valid[i] or r < skip_first or r + 1 >= last_knot:
+                continue
+            ideal_deg = r * 360.0 + np.arange(ppr) * (360.0 / ppr)
+            t_pred = spline(ideal_deg)
+            deg_per_s = 1.0 / spline(ideal_deg, 1)
+            t_meas = revs.mark_ticks[i] / timebase
+            estimates.append((t_meas - t_pred) * deg_per_s)
+    if len(estimates) < 3:
+        raise CalibrationError(f"only {len(estimates)} usable revolutions; a calibration needs at least 3")
+    est = np.array(estimates)
+    error_deg = est.mean(axis=0)
+    # A common offset of all marks cannot be told from a phase error of the index mark,
+    # which is exact by assumption: the pattern is zero-mean by definition.
+    mark_deg = np.arange(ppr) * (360.0 / ppr) + error_deg - error_deg.mean()
+    spread = est.std(axis=0, ddof=1)
+    return EncoderCalibration(
+        mark_deg=mark_deg,
+        source=source,
+        revolutions_used=len(estimates),
+        spread_rms_deg=float(np.sqrt(np.mean(spread**2))),
+        std_error_rms_deg=float(np.sqrt(np.mean(spread**2)) / np.sqrt(len(estimates))),
+    )
+
+
+def calibrate_recording(path) -> EncoderCalibration:
+    """Calibration table from a coast-down recording file."""
+    from ..acquire.reader import open_recording
+
+    rec = open_recording(path)
+    topics = ["/raw/encoder/rev", "/raw/encoder/deg"]
+    blocks = (b for _, _, b in rec.iter_messages(topics))
+    return calibrate_from_blocks(blocks, source=str(Path(path).name))

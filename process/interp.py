@@ -1,0 +1,41 @@
+"""Local cubic (4-point Lagrange) interpolation on non-uniform, increasing nodes.
+
+Used both ways round: crank time at given angles (kinematics on a uniform angle grid)
+and crank angle at given times (mapping ADC samples to angle). Local, so a stream can be
+interpolated block by block with two nodes of look-ahead.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def _lagrange4(x, y, q, out):
+    """``out[j]`` = cubic through the 4 nodes around ``q[j]``; ``q`` sorted within
+    ``[x[1], x[-2]]`` (outside it the nearest 4 nodes extrapolate)."""
+    n = x.shape[0]
+    i = 1
+    for j in range(q.shape[0]):
+        v = q[j]
+        while i < n - 3 and x[i + 1] <= v:
+            i += 1
+        x0, x1, x2, x3 = x[i - 1], x[i], x[i + 1], x[i + 2]
+        l0 = (v - x1) * (v - x2) * (v - x3) / ((x0 - x1) * (x0 - x2) * (x0 - x3))
+        l1 = (v - x0) * (v - x2) * (v - x3) / ((x1 - x0) * (x1 - x2) * (x1 - x3))
+        l2 = (v - x0) * (v - x1) * (v - x3) / ((x2 - x0) * (x2 - x1) * (x2 - x3))
+        l3 = (v - x0) * (v - x1) * (v - x2) / ((x3 - x0) * (x3 - x1) * (x3 - x2))
+        out[j] = l0 * y[i - 1] + l1 * y[i] + l2 * y[i + 1] + l3 * y[i + 2]
+
+
+def lagrange4(x: np.ndarray, y: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Interpolate ``y(x)`` at sorted ``q`` with local cubics (needs >= 4 nodes)."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if x.shape[0] < 4:
+        raise ValueError(f"lagrange4 needs at least 4 nodes, got {x.shape[0]}")
+    out = np.empty(q.shape[0])
+    _lagrange4(x, y, q, out)
+    return out
