@@ -59,7 +59,9 @@ def _make_source(args):
 
     config = SimConfig.from_toml(args.config) if args.config else SimConfig()
     if args.sample_rate:
-        config = config.with_sample_rate(args.sample_rate)
+        import dataclasses
+
+        config = config.replace(adc=dataclasses.replace(config.adc, sample_rate_hz=args.sample_rate))
     mode = "coast_down" if args.coast_down else "test_point"
     return cls(config, speed_rpm=args.rpm, load_nm=args.load, cycles=args.cycles, seed=args.seed, mode=mode)
 
