@@ -108,6 +108,17 @@ def add_info(sub) -> None:
     p.set_defaults(func=run_info)
 
 
+def _short(value):
+    """A number rounded to 6 significant digits for display; anything else unchanged."""
+    if isinstance(value, float):
+        return float(f"{value:.6g}")
+    if isinstance(value, list):
+        return [_short(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _short(v) for k, v in value.items()}
+    return value
+
+
 def _fmt_section(value, indent="    ") -> list[str]:
     lines = []
     if isinstance(value, dict):
@@ -116,7 +127,7 @@ def _fmt_section(value, indent="    ") -> list[str]:
                 lines.append(f"{indent}{key}:")
                 lines += _fmt_section(item, indent + "  ")
             else:
-                text = json.dumps(item)
+                text = json.dumps(_short(item))
                 lines.append(f"{indent}{key}: {text if len(text) < 90 else text[:87] + '...'}")
     else:
         lines.append(f"{indent}{json.dumps(value)}")
@@ -144,7 +155,7 @@ def run_info(args) -> int:
     print(f"{args.file}  ({size / 1e6:.1f} MB, format v{rec.format_version}, {rec.root.get('writer', '?')})")
     tp = rec.metadata.get("test_point", {})
     if tp:
-        print("test point: " + ", ".join(f"{k}={v}" for k, v in tp.items()))
+        print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
     print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
     print("topics:")
     for t in topics:

@@ -74,6 +74,7 @@ def test_truncated_file_reads_complete_chunks_and_recovers(tmp_path):
     cut.write_bytes(data[: int(len(data) * 0.6)])
     with pytest.raises(IncompleteRecordingError, match="crankpress recover"):
         open_recording(cut)
+    assert main(["info", str(cut)]) == 2
     part = [b for _, _, b in open_recording(cut, allow_incomplete=True).iter_messages()]
     assert 0 < len(part) < len(full)
     # what survives is exactly a prefix of the complete recording, bit for bit
