@@ -11,10 +11,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_wheel_top_level_names(tmp_path):
-    subprocess.run(
+    out = subprocess.run(
         [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(tmp_path), str(ROOT)],
-        check=True, capture_output=True,
+        capture_output=True, text=True,
     )
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     (wheel,) = tmp_path.glob("crankpress-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
