@@ -62,11 +62,14 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
                 except Exception as exc:  # a viewer or live stage must never stop a recording
                     summary.listener_errors.append(f"{listener!r}: {exc}")
                     live.remove(listener)
-            if block.time_s - shown >= 0.1:
-                bar.update(round(block.time_s - shown, 1))
-                shown += round(block.time_s - shown, 1)
+            target = min(round(block.time_s, 1), bar.total or block.time_s)
+            if target - shown >= 0.1:
+                bar.update(target - shown)
+                shown = target
         summary.messages = rec.message_count
         summary.bytes_data = rec.bytes_written
+    if bar.total:
+        bar.update(bar.total - shown)
     bar.close()
     summary.duration_s = max(summary.duration_s, source.duration_s or 0.0)
     summary.wall_s = time.perf_counter() - t_start
