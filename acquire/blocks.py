@@ -200,6 +200,77 @@ class Marker:
     extra: dict = field(default_factory=dict)
 
 
+# -- derived blocks: written by processing (crankpress process) under /derived/ -------
+
+
+@dataclass(frozen=True, eq=False)
+class Kinematics:
+    """Crank kinematics on the uniform angle grid, calibrated and order-filtered.
+
+    Sample ``i`` is at crank angle ``(first_index + i) * step_deg + frame_offset_deg``
+    in the convention frame (``frame_offset_deg`` is 0 or 360 once the firing TDC is
+    known). ``segment`` numbers runs of consecutive valid revolutions.
+    """
+
+    segment: int
+    first_index: int
+    step_deg: float
+    frame_offset_deg: float
+    t_s: np.ndarray  # float64 (n,)
+    omega_rad_s: np.ndarray  # float64 (n,), order-filtered
+    alpha_rad_s2: np.ndarray  # float64 (n,), order-filtered
+    omega_raw_rad_s: np.ndarray  # float64 (n,)
+    alpha_raw_rad_s2: np.ndarray  # float64 (n,)
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class CylinderPressure:
+    """Pegged absolute cylinder pressures of one engine cycle on the angle grid.
+
+    Row ``i`` is at convention-frame crank angle ``theta0_deg + i * step_deg``.
+    """
+
+    cycle: int
+    theta0_deg: float
+    step_deg: float
+    pressure_bar: np.ndarray  # float64 (n, n_cylinders)
+    time_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class MergedPressure:
+    """The merged trace of one engine cycle: around each firing TDC, the firing cylinder."""
+
+    cycle: int
+    theta0_deg: float
+    step_deg: float
+    pressure_bar: np.ndarray  # float64 (n,)
+    time_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class CycleMetrics:
+    """Combustion metrics of one cylinder in one cycle (processed or predicted)."""
+
+    cycle: int
+    cylinder: int
+    firing_tdc_deg: float
+    pmax_bar: float
+    theta_pmax_deg: float  # relative to the firing TDC
+    imep_net_bar: float
+    imep_gross_bar: float
+    pmep_bar: float
+    mfb10_deg: float
+    mfb50_deg: float
+    mfb90_deg: float
+    time_s: float
+    source: str = "measured"  # "measured" or a model name
+
+
 #: All block types, for registries and round-trip tests.
 BLOCK_TYPES = (
     CounterBlock,
@@ -210,4 +281,8 @@ BLOCK_TYPES = (
     TruthCycle,
     TruthEncoder,
     Marker,
+    Kinematics,
+    CylinderPressure,
+    MergedPressure,
+    CycleMetrics,
 )

@@ -27,10 +27,14 @@ _FIXED_TOPICS = {
     "TruthCycle": "/truth/cycles",
     "TruthEncoder": "/truth/encoder",
     "Marker": "/events",
+    "Kinematics": "/derived/kinematics",
+    "CylinderPressure": "/derived/pressure",
+    "MergedPressure": "/derived/merged",
+    "CycleMetrics": "/derived/cycles",
 }
 
 #: Topic prefixes. Raw topics hold data as acquired; truth only exists in simulations.
-RAW_PREFIX, TRUTH_PREFIX = "/raw/", "/truth/"
+RAW_PREFIX, TRUTH_PREFIX, DERIVED_PREFIX = "/raw/", "/truth/", "/derived/"
 
 
 class CodecError(ValueError):

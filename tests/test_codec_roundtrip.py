@@ -28,6 +28,10 @@ def sample_blocks(rng):
         B.TruthPressure(-360.0, 1.0, rng.random((n, 3)).astype(np.float32), 0.03),
         B.TruthCycle(3, 2, 2400.0, 21.5, 11.25, 2.7, 3.1, -0.4, 250.0, -20.0, 55.0, 0.3),
         B.Marker(0.5, "lost_frames", "sequence gap 3", "/raw/can", {"count": "3"}),
+        B.Kinematics(2, 1081, 1.0, 360.0, *(rng.random(n) for _ in range(5)), 0.4),
+        B.CylinderPressure(4, -360.0, 1.0, rng.random((720, 3)), 0.5),
+        B.MergedPressure(4, -120.0, 1.0, rng.random(720), 0.5),
+        B.CycleMetrics(4, 3, 3360.0, 20.1, 13.2, 2.3, 2.9, -0.6, 2.0, 9.5, 25.0, 0.55),
     ]
 
 

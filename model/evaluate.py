@@ -1,0 +1,220 @@
+"""Per cycle and cylinder accuracy of a reconstructed pressure (method.md section 8).
+
+The merged trace is split back into cylinders by the 240 deg windows centred on each
+firing TDC. For every cycle and cylinder: Pmax error (% of measured Pmax), error of the
+crank angle of Pmax (deg, sub-degree by a parabola through the three samples around
+the maximum) and the pressure MSE over -30..+60 deg around firing TDC (bar^2).
+
+Example
+-------
+>>> import numpy as np
+>>> from crankpress.model.evaluate import cycle_metrics, summarise
+>>> th = np.arange(-120, 600)
+>>> p = 1 + 10 * np.exp(-0.5 * ((th[None, :] % 240 + 120) % 240 - 120 - 15) ** 2 / 200)
+>>> round(summarise(cycle_metrics(p * 1.02, p))["pmax_err_pct"]["mean"], 6)
+2.0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crankpress.conventions import FIRING_TDC_DEG
+
+__all__ = ["CycleMetrics", "split_cylinders", "peak_refined", "cycle_metrics", "summarise",
+           "format_table"]
+
+#: Window of the pressure MSE, deg relative to firing TDC (inclusive).
+MSE_WINDOW_DEG = (-30.0, 60.0)
+
+
+@dataclass(frozen=True, eq=False)
+class CycleMetrics:
+    """Per cycle (rows) and cylinder (columns) figures, arrays of shape (n_cycles, n_cyl)."""
+
+    pmax_meas_bar: np.ndarray
+    pmax_pred_bar: np.ndarray
+    theta_meas_deg: np.ndarray
+    theta_pred_deg: np.ndarray
+    mse_bar2: np.ndarray
+
+    @property
+    def pmax_err_pct(self) -> np.ndarray:
+        """``100 (pred - meas) / meas``."""
+        return 100.0 * (self.pmax_pred_bar - self.pmax_meas_bar) / self.pmax_meas_bar
+
+    @property
+    def theta_err_deg(self) -> np.ndarray:
+        """``theta_pred - theta_meas``, deg."""
+        return self.theta_pred_deg - self.theta_meas_deg
+
+
+def split_cylinders(p_bar, theta0_deg: float = -120.0, step_deg: float = 1.0,
+                    firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0):
+    """Cut a merged trace into per-cylinder windows around each firing TDC.
+
+    Parameters
+    ----------
+    p_bar : array_like, shape (n_cycles, samples_per_cycle)
+        Merged pressure; sample ``i`` of cycle ``k`` at ``theta0_deg + (k spc + i) step``.
+    theta0_deg : float
+        Crank angle of the first sample, deg.
+    step_deg : float
+        Grid step, deg.
+    firing_tdc_deg : sequence of float
+        Firing TDC of each cylinder within the cycle, deg.
+    window_deg : float
+        Window width, deg (centred on the TDC).
+
+    Returns
+    -------
+    windows : ndarray, shape (n_cycles, n_cyl, n_window)
+        NaN where a window falls outside the record.
+    local_deg : ndarray, shape (n_window,)
+        Angle relative to firing TDC of each window sample, deg.
+    """
+    p = np.asarray(p_bar, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"p_bar must have shape (n_cycles, samples_per_cycle), got {p.shape}")
+    n_cycles, spc = p.shape
+    flat = p.ravel()
+    half = int(round(0.5 * window_deg / step_deg))
+    offsets = np.arange(-half, half)
+    local_deg = offsets * step_deg
+    out = np.full((n_cycles, len(firing_tdc_deg), offsets.size), np.nan)
+    for c, tdc in enumerate(firing_tdc_deg):
+        i0 = int(round(((tdc - theta0_deg) / step_deg)))
+        i0 = i0 % spc if not 0 <= i0 < spc else i0
+        idx = (np.arange(n_cycles) * spc + i0)[:, None] + offsets[None, :]
+        ok = (idx >= 0) & (idx < flat.size)
+        out[:, c, :][ok] = flat[idx[ok]]
+    return out, local_deg
+
+
+def peak_refined(windows, local_deg):
+    """Maximum and its angle with parabolic (three-point) refinement.
+
+    Parameters
+    ----------
+    windows : ndarray, shape (..., n_window)
+    local_deg : ndarray, shape (n_window,)
+        Uniform grid.
+
+    Returns
+    -------
+    pmax, theta_deg : ndarray, shape windows.shape[:-1]
+    """
+    w = np.asarray(windows, dtype=np.float64)
+    step = float(local_deg[1] - local_deg[0])
+    k = np.nanargmax(np.where(np.isnan(w), -np.inf, w), axis=-1)
+    k = np.clip(k, 1, w.shape[-1] - 2)
+    ym = np.take_along_axis(w, (k - 1)[..., None], -1)[..., 0]
+    y0 = np.take_along_axis(w, k[..., None], -1)[..., 0]
+    yp = np.take_along_axis(w, (k + 1)[..., None], -1)[..., 0]
+    den = ym - 2.0 * y0 + yp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        delta = np.where(den < 0.0, 0.5 * (ym - yp) / den, 0.0)
+    delta = np.clip(delta, -0.5, 0.5)
+    pmax = y0 - 0.25 * (ym - yp) * delta
+    return pmax, local_deg[k] + delta * step
+
+
+def cycle_metrics(p_pred_bar, p_meas_bar, theta0_deg: float = -120.0, step_deg: float = 1.0,
+                  firing_tdc_deg=FIRING_TDC_DEG) -> CycleMetrics:
+    """Per cycle and cylinder figures of a reconstruction.
+
+    Parameters
+    ----------
+    p_pred_bar, p_meas_bar : array_like, shape (n_cycles, samples_per_cycle)
+        Reconstructed and measured merged pressure, bar.
+    theta0_deg, step_deg, firing_tdc_deg
+        Grid and engine, see :func:`split_cylinders`.
+    """
+    wp, local = split_cylinders(p_pred_bar, theta0_deg, step_deg, firing_tdc_deg)
+    wm, _ = split_cylinders(p_meas_bar, theta0_deg, step_deg, firing_tdc_deg)
+    pp, tp = peak_refined(wp, local)
+    pm, tm = peak_refined(wm, local)
+    sel = (local >= MSE_WINDOW_DEG[0]) & (local <= MSE_WINDOW_DEG[1])
+    mse = np.mean((wp[..., sel] - wm[..., sel]) ** 2, axis=-1)
+    return CycleMetrics(pm, pp, tm, tp, mse)
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, dtype=np.float64).ravel()
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"mean": np.nan, "mean_abs": np.nan, "two_sigma": np.nan}
+    return {"mean": float(a.mean()), "mean_abs": float(np.abs(a).mean()),
+            "two_sigma": float(2.0 * a.std())}
+
+
+def summarise(metrics: CycleMetrics) -> dict:
+    """Mean (bias), mean of absolute values and 2 sigma of each figure; Pmax correlation.
+
+    Returns
+    -------
+    dict
+        ``{"pmax_err_pct": {...}, "theta_err_deg": {...}, "mse_bar2": {...},
+        "pmax_corr": float, "pmax_cov_pct": float, "n_events": int}``; ``pmax_cov_pct`` is
+        the cycle-to-cycle COV of the *measured* Pmax (per cylinder, averaged).
+    """
+    pm, pp = metrics.pmax_meas_bar, metrics.pmax_pred_bar
+    ok = np.isfinite(pm) & np.isfinite(pp)
+    if ok.sum() > 2 and np.std(pp[ok]) > 0:
+        # correlation over cycles, per cylinder, then averaged
+        corrs = [np.corrcoef(pm[ok[:, c], c], pp[ok[:, c], c])[0, 1]
+                 for c in range(pm.shape[1]) if ok[:, c].sum() > 2 and np.std(pp[ok[:, c], c]) > 0]
+        corr = float(np.mean(corrs)) if corrs else float("nan")
+    else:
+        corr = float("nan")
+    cov = float(np.nanmean(np.nanstd(pm, axis=0) / np.nanmean(pm, axis=0))) * 100.0
+    return {
+        "pmax_err_pct": _stats(metrics.pmax_err_pct),
+        "theta_err_deg": _stats(metrics.theta_err_deg),
+        "mse_bar2": _stats(metrics.mse_bar2),
+        "pmax_corr": corr,
+        "pmax_cov_pct": cov,
+        "n_events": int(ok.sum()),
+    }
+
+
+_COLUMNS = (
+    ("mean |Pmax err| %", "pmax_err_pct", "mean_abs"),
+    ("Pmax bias %", "pmax_err_pct", "mean"),
+    ("2s Pmax %", "pmax_err_pct", "two_sigma"),
+    ("mean |theta err| deg", "theta_err_deg", "mean_abs"),
+    ("theta bias deg", "theta_err_deg", "mean"),
+    ("2s theta deg", "theta_err_deg", "two_sigma"),
+    ("MSE bar^2", "mse_bar2", "mean"),
+    ("corr Pmax", "pmax_corr", None),
+)
+
+
+def format_table(summaries: dict, fmt: str = "markdown") -> str:
+    """Side-by-side table of several methods.
+
+    Parameters
+    ----------
+    summaries : dict
+        Method name -> output of :func:`summarise`.
+    fmt : {"markdown", "text"}
+    """
+    if fmt not in ("markdown", "text"):
+        raise ValueError(f"fmt must be 'markdown' or 'text', got {fmt!r}")
+    head = ["method"] + [c[0] for c in _COLUMNS]
+    rows = []
+    for name, s in summaries.items():
+        cells = [str(name)]
+        for _, key, sub in _COLUMNS:
+            v = s[key] if sub is None else s[key][sub]
+            cells.append(f"{v:.3f}" if key == "pmax_corr" else f"{v:.2f}")
+        rows.append(cells)
+    widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
+    if fmt == "markdown":
+        line = lambda r: "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
+        sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+        return "\n".join([line(head), sep] + [line(r) for r in rows])
+    line = lambda r: "  ".join(c.rjust(w) for c, w in zip(r, widths))
+    return "\n".join([line(head), "-" * len(line(head))] + [line(r) for r in rows])

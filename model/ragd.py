@@ -1,0 +1,276 @@
+"""RAGD: fully recurrent training of the NARX network (method.md section 7).
+
+Online, per sample: RTRL total derivatives of the closed-loop output (the path through
+the fed-back outputs included), the hybrid BP/RTRL switch ``beta`` (separately for V and
+W), the normalised rate ``alpha / rho`` with ``rho = max(mu |g|^2, 1)`` and a dead zone.
+A block of cycles is presented repeatedly; weights, delay lines and RTRL Jacobians carry
+over between presentations. The time average of the weights over each epoch is that
+epoch's static network; every epoch's static network is run closed loop on held-out
+validation cycles and the best epoch is returned.
+
+Example
+-------
+>>> from crankpress.model.ragd import RagdConfig, train_ragd          # doctest: +SKIP
+>>> result = train_ragd(u_train, d_train, u_val, d_val, RagdConfig(n_epochs=100))
+>>> result.model, result.best_epoch, result.curves["val_pmax_abs_pct"]
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from crankpress.model import _kernels as K
+from crankpress.model.evaluate import cycle_metrics, summarise
+from crankpress.model.narx import (NarxConfig, NarxModel, Scaling, init_weights,
+                                   initial_state, predict_scaled)
+
+__all__ = ["RagdConfig", "TrainResult", "train_ragd", "train_narx", "closed_loop_derivatives",
+           "validation_scores"]
+
+
+@dataclass(frozen=True)
+class RagdConfig:
+    """Hyperparameters of RAGD (and of the teacher-forced baseline).
+
+    Parameters
+    ----------
+    alpha_v, alpha_w : float
+        Rate constants of V and W (``0 < alpha <= alpha_max``).
+    mu_v, mu_w : float
+        Normalisation constants: ``rho = max(mu |g|^2, 1)``; larger is slower.
+    eps_switch : float
+        ``eps_I`` of the hybrid switch: RTRL is used while
+        ``direct . total >= eps_switch |direct|^2``.
+    dead_zone_bar : float
+        No update while ``|e|`` is below this bound, bar.
+    jacobian_clip : float
+        Upper bound on the norm of each stored total derivative (scaled units; 0 = off).
+    n_epochs : int
+        Epochs (presentations of a block).
+    cycles_per_epoch : int
+        Cycles per block.
+    block_schedule : {"repeat", "rotate"}
+        ``"repeat"``: the first block every epoch (the paper); ``"rotate"``: epoch ``e``
+        presents block ``e mod n_blocks`` of the training cycles.
+    selection : {"pmax_theta", "mse"}
+        Best-epoch criterion on the validation cycles: mean |Pmax err| % + mean |theta err|
+        deg, or the MSE (bar^2) over the whole trace.
+    init_w_range, init_v_range : float
+        Initial weight ranges, see :func:`crankpress.model.narx.init_weights`.
+    seed : int
+        Seed of the initial weights.
+    theta0_deg : float
+        Crank angle of sample 0 of each cycle (for the validation metrics), deg.
+    """
+
+    alpha_v: float = 0.9
+    alpha_w: float = 0.9
+    mu_v: float = 1000.0
+    mu_w: float = 1000.0
+    eps_switch: float = 0.01
+    dead_zone_bar: float = 0.0
+    jacobian_clip: float = 1.0e3
+    n_epochs: int = 300
+    cycles_per_epoch: int = 10
+    block_schedule: str = "repeat"
+    selection: str = "pmax_theta"
+    init_w_range: float = 0.5
+    init_v_range: float = 0.1
+    seed: int = 0
+    theta0_deg: float = -120.0
+
+    def __post_init__(self):
+        if self.block_schedule not in ("repeat", "rotate"):
+            raise ValueError(f"block_schedule must be 'repeat' or 'rotate', "
+                             f"got {self.block_schedule!r}")
+        if self.selection not in ("pmax_theta", "mse"):
+            raise ValueError(f"selection must be 'pmax_theta' or 'mse', got {self.selection!r}")
+        if not (self.alpha_v > 0 and self.alpha_w > 0 and self.mu_v >= 0 and self.mu_w >= 0):
+            raise ValueError("need alpha > 0 and mu >= 0")
+        if self.n_epochs < 1 or self.cycles_per_epoch < 1:
+            raise ValueError("need n_epochs >= 1 and cycles_per_epoch >= 1")
+
+
+@dataclass(eq=False)
+class TrainResult:
+    """Outcome of a training run.
+
+    Attributes
+    ----------
+    model : NarxModel
+        Static weights of the best epoch.
+    best_epoch : int
+        1-based epoch of ``model``.
+    curves : dict of ndarray
+        Per epoch: ``train_rmse_bar`` (online, during the presentation),
+        ``val_rmse_bar``, ``val_pmax_abs_pct``, ``val_theta_abs_deg`` (static weights,
+        closed loop), ``rtrl_fraction_v``, ``rtrl_fraction_w``, ``update_fraction``,
+        ``max_jacobian_norm``, ``clipped_fraction``.
+    final_W, final_V : ndarray
+        Online weights at the end of training.
+    """
+
+    model: NarxModel
+    best_epoch: int
+    curves: dict = field(default_factory=dict)
+    final_W: np.ndarray | None = None
+    final_V: np.ndarray | None = None
+
+
+def _as_cycles(u, d):
+    u = np.asarray(u, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    if u.ndim == 2:
+        u = u[..., None]
+    if u.ndim != 3 or d.ndim != 2 or u.shape[:2] != d.shape:
+        raise ValueError(f"need u (n_cycles, spc, n_inputs) and d (n_cycles, spc), "
+                         f"got {u.shape} and {d.shape}")
+    return u, d
+
+
+def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
+                      theta0_deg: float = -120.0) -> dict:
+    """Closed-loop figures of static weights on validation cycles (from zero state)."""
+    y, _ = predict_scaled(W, V, config, us_val)
+    p = scaling.unscale_target(y).reshape(d_val.shape)
+    if not np.all(np.isfinite(p)):
+        return {"rmse_bar": np.inf, "pmax_abs_pct": np.inf, "theta_abs_deg": np.inf}
+    s = summarise(cycle_metrics(p, d_val, theta0_deg))
+    return {"rmse_bar": float(np.sqrt(np.mean((p - d_val) ** 2))),
+            "pmax_abs_pct": s["pmax_err_pct"]["mean_abs"],
+            "theta_abs_deg": s["theta_err_deg"]["mean_abs"]}
+
+
+def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = None,
+               config: RagdConfig | None = None, *, teacher_forced: bool = False,
+               scaling: Scaling | None = None,
+               progress: Callable[[int, float, float], None] | None = None) -> TrainResult:
+    """Train a NARX network online, epoch by epoch, with best-epoch selection.
+
+    Parameters
+    ----------
+    u_train, u_val : array_like, shape (n_cycles, samples_per_cycle, n_inputs)
+        Exogenous inputs (raw units) of the training and validation cycles.
+    d_train, d_val : array_like, shape (n_cycles, samples_per_cycle)
+        Merged target pressure, bar.
+    narx_config : NarxConfig, optional
+        Architecture (default 24 hidden, 6/6 delays, inputs from ``u_train``).
+    config : RagdConfig, optional
+    teacher_forced : bool
+        Feed back the measured target and use only the direct gradient (baseline a).
+    scaling : Scaling, optional
+        Default: fitted on the training cycles.
+    progress : callable, optional
+        ``progress(epoch, train_rmse_bar, val_rmse_bar)`` after every epoch.
+
+    Returns
+    -------
+    TrainResult
+    """
+    cfg = config or RagdConfig()
+    u_train, d_train = _as_cycles(u_train, d_train)
+    u_val, d_val = _as_cycles(u_val, d_val)
+    n_in = u_train.shape[2]
+    if narx_config is None:
+        names = ("alpha_rad_s2",) if n_in == 1 else tuple(f"input_{i}" for i in range(n_in))
+        narx_config = NarxConfig(n_inputs=n_in, input_names=names)
+    if narx_config.n_inputs != n_in:
+        raise ValueError(f"narx_config has {narx_config.n_inputs} inputs, u has {n_in}")
+    scaling = scaling or Scaling.fit(u_train, d_train)
+    spc = d_train.shape[1]
+    n_blocks = max(1, d_train.shape[0] // cfg.cycles_per_epoch)
+    blocks = []
+    for b in range(n_blocks if cfg.block_schedule == "rotate" else 1):
+        sl = slice(b * cfg.cycles_per_epoch, (b + 1) * cfg.cycles_per_epoch)
+        blocks.append((scaling.scale_inputs(u_train[sl]), scaling.scale_target(d_train[sl])))
+    us_val = scaling.scale_inputs(u_val)
+
+    W, V = init_weights(narx_config, cfg.seed, w_range=cfg.init_w_range,
+                        v_range=cfg.init_v_range)
+    m, n, l_out = narx_config.n_hidden, narx_config.n_regressors, narx_config.output_delay
+    x = initial_state(narx_config).regressor
+    DV, DW = np.zeros((l_out, m + 1)), np.zeros((l_out, m, n))
+    pos = np.zeros(1, dtype=np.int64)
+    hyp = np.zeros(K.N_HYP)
+    hyp[K.H_ALPHA_V], hyp[K.H_ALPHA_W] = cfg.alpha_v, cfg.alpha_w
+    hyp[K.H_MU_V], hyp[K.H_MU_W] = cfg.mu_v, cfg.mu_w
+    hyp[K.H_EPS_SWITCH] = cfg.eps_switch
+    hyp[K.H_DEAD_ZONE] = cfg.dead_zone_bar / scaling.target_scale_bar
+    hyp[K.H_JAC_CLIP] = cfg.jacobian_clip
+
+    names = ("train_rmse_bar", "val_rmse_bar", "val_pmax_abs_pct", "val_theta_abs_deg",
+             "rtrl_fraction_v", "rtrl_fraction_w", "update_fraction", "max_jacobian_norm",
+             "clipped_fraction")
+    curves = {k: np.full(cfg.n_epochs, np.nan) for k in names}
+    best = (np.inf, 0, W.copy(), V.copy())
+    for epoch in range(cfg.n_epochs):
+        us, ds = blocks[epoch % len(blocks)]
+        W_sum, V_sum, stats = np.zeros_like(W), np.zeros_like(V), np.zeros(K.N_STATS)
+        K._ragd_presentation(W, V, us, ds, x, DV, DW, pos, hyp, teacher_forced,
+                             W_sum, V_sum, stats)
+        T = us.shape[0]
+        W_avg, V_avg = W_sum / T, V_sum / T
+        sc = validation_scores(W_avg, V_avg, narx_config, scaling, us_val, d_val, cfg.theta0_deg)
+        row = {"train_rmse_bar": np.sqrt(stats[K.S_SSE] / T) * scaling.target_scale_bar,
+               "val_rmse_bar": sc["rmse_bar"], "val_pmax_abs_pct": sc["pmax_abs_pct"],
+               "val_theta_abs_deg": sc["theta_abs_deg"],
+               "rtrl_fraction_v": stats[K.S_N_RTRL_V] / max(stats[K.S_N_UPDATES], 1.0),
+               "rtrl_fraction_w": stats[K.S_N_RTRL_W] / max(stats[K.S_N_UPDATES], 1.0),
+               "update_fraction": stats[K.S_N_UPDATES] / T,
+               "max_jacobian_norm": stats[K.S_MAX_JAC],
+               "clipped_fraction": stats[K.S_N_CLIPPED] / T}
+        for k, v in row.items():
+            curves[k][epoch] = v
+        score = (sc["rmse_bar"] ** 2 if cfg.selection == "mse"
+                 else sc["pmax_abs_pct"] + sc["theta_abs_deg"])
+        if np.isfinite(score) and score < best[0]:
+            best = (score, epoch + 1, W_avg, V_avg)
+        if progress is not None:
+            progress(epoch + 1, row["train_rmse_bar"], row["val_rmse_bar"])
+        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
+            break
+    info = {"trainer": "teacher_forced" if teacher_forced else "ragd",
+            "best_epoch": int(best[1]), "ragd_config": asdict(cfg),
+            "n_train_cycles": int(d_train.shape[0]), "n_val_cycles": int(d_val.shape[0]),
+            "samples_per_cycle": int(spc)}
+    model = NarxModel(narx_config, scaling, np.array(best[2]), np.array(best[3]), info)
+    return TrainResult(model, int(best[1]), curves, W.copy(), V.copy())
+
+
+def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
+               narx_config: NarxConfig | None = None, *, scaling: Scaling | None = None,
+               progress: Callable[[int, float, float], None] | None = None) -> TrainResult:
+    """RAGD (closed-loop, fully recurrent) training; see :func:`train_narx`."""
+    return train_narx(u_train, d_train, u_val, d_val, narx_config, config,
+                      teacher_forced=False, scaling=scaling, progress=progress)
+
+
+def closed_loop_derivatives(W, V, config: NarxConfig, us):
+    """Closed-loop outputs and their RTRL total derivatives at fixed weights.
+
+    Parameters
+    ----------
+    W, V : ndarray
+        Weights, shapes (m, n) and (m + 1,).
+    config : NarxConfig
+    us : ndarray, shape (T, n_inputs)
+        Scaled inputs; the run starts from zero delay lines.
+
+    Returns
+    -------
+    y : ndarray, shape (T,)
+    dy_dV : ndarray, shape (T, m + 1)
+    dy_dW : ndarray, shape (T, m, n)
+    """
+    W = np.ascontiguousarray(W, dtype=np.float64)
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    us = np.ascontiguousarray(us, dtype=np.float64).reshape(len(us), -1)
+    m, n, l_out = W.shape[0], W.shape[1], config.output_delay
+    T = us.shape[0]
+    y, dV, dW = np.empty(T), np.empty((T, m + 1)), np.empty((T, m, n))
+    K._closed_loop_derivatives(W, V, us, initial_state(config).regressor,
+                               np.zeros((l_out, m + 1)), np.zeros((l_out, m, n)), y, dV, dW)
+    return y, dV, dW

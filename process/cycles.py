@@ -1,0 +1,442 @@
+"""Firing TDC, cycle segmentation, two-BDC pegging and the merged trace (method.md 4).
+
+Input: the trigger-frame grids of :mod:`.pressure`. Steps:
+
+1. **Firing TDC.** The trigger TDC is the firing TDC of cylinder 1 or its gas-exchange
+   TDC. For both hypotheses (convention angle = trigger angle + 0 or + 360) the mean
+   relative pressure of every cylinder over 5..35 deg after its supposed firing TDC is
+   compared with the same window 360 deg later (gas exchange); the sum over cylinders
+   decides. It needs the first ~750 deg; a contrast below ``min_contrast_bar`` is an
+   error (motored or dead channels), never a guess.
+2. **Pegging.** At intake BDC of cylinder ``c`` (local -180 deg, convention angle
+   ``720 k + tdc_c - 180``) the cylinder pressure equals the manifold pressure; the
+   offset ``mean(p_man) - mean(p_c)`` over ``+-peg_half_width_deg`` around each intake
+   BDC is a *knot*. The offset at any angle is the linear interpolation between the two
+   knots around it, so within a cycle's -180..540 deg it is exactly the interpolation
+   between the intake BDC of the cycle and that of the next cycle, and consecutive
+   cycles share their knot: the pegged trace has no step. A linear charge-amplifier
+   drift is removed exactly.
+3. **Cycles.** Cylinder cycle ``(k, c)`` is its window -360..+360 deg (both ends, 720 /
+   step + 1 points) around its firing TDC, on the fine grid and on the grid; it needs
+   the knots at -900, -180 and +540 deg.
+4. **Merged trace** per engine cycle ``k``: convention angles ``720 k - 120 .. 720 k +
+   600`` (grid), each cylinder owning the 240 deg window centred on its firing TDC, plus
+   every cylinder's pegged pressure over the same angles (for the synthesised
+   acceleration).
+
+A cycle whose window or knots touch an angle not covered (flagged revolution, start or
+end of the recording) is reported in ``skipped`` with the reason and never produced.
+
+Stage contract: ``cycles_step(state, PressureOut) -> (state, CyclesOut)``, pure, and
+``cycles_flush(state)`` at the end of a record (reports the unfinished cycles).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..conventions import CYCLE_DEG, FIRING_TDC_DEG
+from .pressure import AngleTrace, PressureOut
+
+__all__ = ["CyclesConfig", "CylinderCycle", "EngineCycle", "SkippedCycle", "CyclesOut",
+           "CyclesState", "cycles_init", "cycles_step", "cycles_flush", "FiringTdcError"]
+
+
+class FiringTdcError(ValueError):
+    """The firing TDC cannot be told from the pressure (no compression contrast)."""
+
+
+@dataclass(frozen=True)
+class CyclesConfig:
+    """Settings of segmentation and pegging.
+
+    Parameters
+    ----------
+    firing_tdc_deg : tuple of float
+        Firing TDC of each cylinder in the cycle (ascending, the first 0), deg.
+    peg_half_width_deg : float
+        Half-width of the averaging window around each intake BDC, deg.
+    min_contrast_bar : float
+        Least mean firing-minus-gas-exchange pressure per cylinder for the TDC decision.
+    phase_deg : float or None
+        Force the trigger phase (0 or 360) instead of detecting it (e.g. from a cam signal).
+    """
+
+    firing_tdc_deg: tuple = FIRING_TDC_DEG
+    peg_half_width_deg: float = 2.5
+    min_contrast_bar: float = 1.0
+    phase_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class CylinderCycle:
+    """Pegged (absolute) pressure of one cylinder over one cycle window.
+
+    ``theta_local_deg`` / ``p_bar``: fine grid, -360..+360 deg inclusive. ``grid_*``:
+    the low-passed grid over the same window. ``offset_bar``: the pegging offset at the
+    intake BDCs -900, -180 and +540 deg.
+    """
+
+    cycle: int
+    cylinder: int
+    firing_tdc_deg: float
+    t_firing_tdc_s: float
+    theta_local_deg: np.ndarray
+    p_bar: np.ndarray
+    grid_theta_local_deg: np.ndarray
+    grid_p_bar: np.ndarray
+    offset_bar: np.ndarray
+
+
+@dataclass(frozen=True)
+class EngineCycle:
+    """Merged trace of engine cycle ``cycle`` on the grid (convention frame).
+
+    ``theta_deg`` (n,) from ``720 k + tdc_1 - w/2`` for 720 deg (w = 720 / n_cylinders);
+    ``p_bar`` (n,) the merged pressure, ``owner`` (n,) its cylinder (1-based),
+    ``p_cyl_bar`` (n, n_cylinders) every cylinder's pegged pressure, ``t_s`` (n,).
+    """
+
+    cycle: int
+    theta_deg: np.ndarray
+    t_s: np.ndarray
+    p_bar: np.ndarray
+    owner: np.ndarray
+    p_cyl_bar: np.ndarray
+
+
+@dataclass(frozen=True)
+class SkippedCycle:
+    """A cycle that was not produced, and why. ``cylinder`` 0 = an engine cycle."""
+
+    cycle: int
+    cylinder: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class CyclesOut:
+    cylinder_cycles: tuple = ()
+    engine_cycles: tuple = ()
+    skipped: tuple = ()
+
+
+@dataclass(frozen=True)
+class _Buf:
+    """Trigger-frame samples of one grid, NaN where nothing was delivered."""
+
+    step_deg: float
+    first: int = 0
+    values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def end(self) -> int:
+        return self.first + self.values.shape[0]
+
+
+def _put(buf: _Buf, tr: AngleTrace) -> _Buf:
+    vals, t = tr.values_bar, tr.t_s
+    if buf.values.shape[0] == 0:
+        return replace(buf, first=tr.first_index, values=vals, t_s=t)
+    gap = tr.first_index - buf.end
+    if gap < 0:
+        raise ValueError(f"pressure grid index {tr.first_index} repeats (buffer ends at {buf.end})")
+    pad = np.full((gap, vals.shape[1]), np.nan)
+    return replace(buf, values=np.concatenate((buf.values, pad, vals)),
+                   t_s=np.concatenate((buf.t_s, np.full(gap, np.nan), t)))
+
+
+def _trim(buf: _Buf, first: int) -> _Buf:
+    k = min(max(first - buf.first, 0), buf.values.shape[0])
+    return replace(buf, first=buf.first + k, values=buf.values[k:], t_s=buf.t_s[k:])
+
+
+@dataclass(frozen=True)
+class CyclesState:
+    """What the stage carries: buffers, phase, knot cache, next cycles to produce."""
+
+    config: CyclesConfig
+    n_cylinders: int
+    fine: _Buf
+    grid: _Buf
+    phase_deg: float | None = None
+    origin_deg: float = 0.0  # convention angle of the first fine sample
+    knots: dict = field(default_factory=dict)  # (cyl 0-based, k) -> offset bar or reason str
+    next_k: tuple = ()  # per cylinder
+    next_engine: int = 0
+
+
+def cycles_init(config: CyclesConfig | None = None, fine_step_deg: float = 0.1,
+                grid_step_deg: float = 1.0) -> CyclesState:
+    """Initial state for grids of the given steps (as in :class:`.PressureConfig`)."""
+    cfg = config if config is not None else CyclesConfig()
+    tdc = cfg.firing_tdc_deg
+    if list(tdc) != sorted(tdc) or tdc[0] != 0.0:
+        raise ValueError(f"firing_tdc_deg must be ascending from 0, got {tdc}")
+    return CyclesState(cfg, len(tdc), _Buf(fine_step_deg), _Buf(grid_step_deg),
+                       phase_deg=cfg.phase_deg)
+
+
+# ---- firing TDC ------------------------------------------------------------------------
+def _window_mean(buf: _Buf, col: int, a_deg: float, b_deg: float):
+    ia, ib = int(round(a_deg / buf.step_deg)), int(round(b_deg / buf.step_deg)) + 1
+    if ia < buf.first or ib > buf.end:
+        return None
+    v = buf.values[ia - buf.first:ib - buf.first, col]
+    return None if np.isnan(v).any() else float(v.mean())
+
+
+def _detect_phase(state: CyclesState):
+    """(phase_deg, None) when decided, (None, None) while waiting; raises if ambiguous."""
+    cfg, buf = state.config, state.fine
+    tdc = cfg.firing_tdc_deg
+    start = buf.first * buf.step_deg
+    for j in range(int(start // CYCLE_DEG), int(start // CYCLE_DEG) + 4):
+        diffs, need = [], 0.0
+        for c in range(state.n_cylinders):
+            f0 = CYCLE_DEG * j + tdc[c] % CYCLE_DEG
+            f1 = CYCLE_DEG * j + (tdc[c] + 360.0) % CYCLE_DEG
+            need = max(need, f0 + 35.0, f1 + 35.0)
+            m0 = _window_mean(buf, c, f0 + 5.0, f0 + 35.0)
+            m1 = _window_mean(buf, c, f1 + 5.0, f1 + 35.0)
+            diffs.append(None if m0 is None or m1 is None else m0 - m1)
+        if buf.end * buf.step_deg <= need + 1.0:
+            return None
+        if any(d is None for d in diffs):
+            continue  # a hole: try the next cycle
+        contrast = float(np.mean(diffs))
+        if abs(contrast) < cfg.min_contrast_bar:
+            raise FiringTdcError(
+                f"cannot tell the firing TDC: mean firing - gas-exchange pressure contrast "
+                f"{contrast:.3f} bar per cylinder (per channel: "
+                f"{', '.join(f'{d:.2f}' for d in diffs)}) is below {cfg.min_contrast_bar} bar")
+        return 0.0 if contrast > 0 else 360.0
+    raise FiringTdcError("no hole-free 720 deg stretch in the first cycles to find the firing TDC")
+
+
+# ---- pegging ---------------------------------------------------------------------------
+def _bdc_deg(state: CyclesState, c: int, k: int) -> float:
+    """Convention angle of the intake BDC of cylinder ``c`` (0-based) in cycle ``k``."""
+    return CYCLE_DEG * k + state.config.firing_tdc_deg[c] - 180.0
+
+
+def _knot(state: CyclesState, knots: dict, c: int, k: int):
+    """Offset (bar) at intake BDC (c, k), or a reason string; cached in ``knots``."""
+    if (c, k) in knots:
+        return knots[(c, k)]
+    b = _bdc_deg(state, c, k) - state.phase_deg  # trigger frame
+    w = state.config.peg_half_width_deg
+    man = _window_mean(state.fine, state.n_cylinders, b - w, b + w)
+    cyl = _window_mean(state.fine, c, b - w, b + w)
+    if man is None or cyl is None:
+        val = f"intake BDC of cylinder {c + 1} at {b + state.phase_deg:.1f} deg is not covered"
+    else:
+        val = man - cyl
+    knots[(c, k)] = val
+    return val
+
+
+def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_deg: float):
+    """Pegged pressure of cylinder ``c`` at convention angles a..b (inclusive) on ``buf``.
+
+    Returns (theta_deg, t_s, p_bar, knot offsets) or a reason string.
+    """
+    s = buf.step_deg
+    shift = int(round(state.phase_deg / s))
+    ia, ib = int(round(a_deg / s)) - shift, int(round(b_deg / s)) - shift + 1
+    if ia < buf.first or ib > buf.end:
+        return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
+    raw = buf.values[ia - buf.first:ib - buf.first, c]
+    if np.isnan(raw).any():
+        bad = (ia + int(np.argmax(np.isnan(raw))) + shift) * s
+        return f"cylinder {c + 1} at {bad:.1f} deg is not covered (flagged revolution)"
+    tdc_c = state.config.firing_tdc_deg[c]
+    k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
+    k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
+    ks = range(k0, k1 + 1)
+    vals = [_knot(state, knots, c, k) for k in ks]
+    for v in vals:
+        if isinstance(v, str):
+            return v
+    theta = (np.arange(ia, ib) + shift) * s
+    offset = np.interp(theta, [_bdc_deg(state, c, k) for k in ks], vals)
+    return theta, buf.t_s[ia - buf.first:ib - buf.first], raw + offset, np.array(vals)
+
+
+def _covered_to(state: CyclesState) -> float:
+    """Convention angle up to which both grids have been delivered."""
+    return min(state.fine.end * state.fine.step_deg, state.grid.end * state.grid.step_deg) \
+        + state.phase_deg - 1.0
+
+
+def _cylinder_cycle(state, knots, c, k):
+    tdc = CYCLE_DEG * k + state.config.firing_tdc_deg[c]
+    fine = _pegged(state, knots, state.fine, c, tdc - 360.0, tdc + 360.0)
+    if isinstance(fine, str):
+        return fine
+    grid = _pegged(state, knots, state.grid, c, tdc - 360.0, tdc + 360.0)
+    if isinstance(grid, str):
+        return grid
+    i_tdc = int(round(360.0 / state.fine.step_deg))
+    return CylinderCycle(k, c + 1, tdc, float(fine[1][i_tdc]), fine[0] - tdc, fine[2],
+                         grid[0] - tdc, grid[2], fine[3])
+
+
+def _engine_cycle(state, knots, k):
+    n = state.n_cylinders
+    half = 0.5 * CYCLE_DEG / n
+    a = CYCLE_DEG * k + state.config.firing_tdc_deg[0] - half
+    s = state.grid.step_deg
+    cols, t = [], None
+    for c in range(n):
+        r = _pegged(state, knots, state.grid, c, a, a + CYCLE_DEG - s)
+        if isinstance(r, str):
+            return r
+        theta, t = r[0], r[1]
+        cols.append(r[2])
+    p_cyl = np.column_stack(cols)
+    tdc = np.asarray(state.config.firing_tdc_deg)
+    local = np.mod(theta[:, None] - CYCLE_DEG * k - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
+    owner = np.argmin(np.abs(local), axis=1)
+    return EngineCycle(k, theta, t, p_cyl[np.arange(theta.shape[0]), owner], owner + 1, p_cyl)
+
+
+def _advance(state: CyclesState, final: bool):
+    cfg, n = state.config, state.n_cylinders
+    knots = dict(state.knots)
+    covered = _covered_to(state)
+    data_end = state.fine.end * state.fine.step_deg + state.phase_deg
+    w = cfg.peg_half_width_deg
+
+    def ready(need, start):
+        return start < data_end if final else need <= covered
+
+    ccs, ecs, skipped = [], [], []
+    next_k = list(state.next_k)
+    for c in range(n):
+        while True:
+            k = next_k[c]
+            need = _bdc_deg(state, c, k + 1) + w
+            if not ready(need, CYCLE_DEG * k + cfg.firing_tdc_deg[c] - 360.0):
+                break
+            r = _cylinder_cycle(state, knots, c, k)
+            (skipped.append(SkippedCycle(k, c + 1, r)) if isinstance(r, str) else ccs.append(r))
+            next_k[c] = k + 1
+    half = 0.5 * CYCLE_DEG / n
+    k = state.next_engine
+    while True:
+        end = CYCLE_DEG * k + cfg.firing_tdc_deg[0] - half + CYCLE_DEG
+        need = max(_bdc_deg(state, c, math.floor((end - (cfg.firing_tdc_deg[c] - 180.0))
+                                                  / CYCLE_DEG) + 1) for c in range(n)) + w
+        if not ready(need, end - CYCLE_DEG):
+            break
+        r = _engine_cycle(state, knots, k)
+        (skipped.append(SkippedCycle(k, 0, r)) if isinstance(r, str) else ecs.append(r))
+        k += 1
+    # drop data and knots no pending cycle can need
+    oldest = min([CYCLE_DEG * (next_k[c] - 1) + cfg.firing_tdc_deg[c] - 360.0 for c in range(n)]
+                 + [CYCLE_DEG * (k - 1) - half])
+    lo = oldest - 10.0 - state.phase_deg
+    knots = {key: v for key, v in knots.items() if _bdc_deg(state, *key) >= oldest - 10.0}
+    state = replace(state, knots=knots, next_k=tuple(next_k), next_engine=k,
+                    fine=_trim(state.fine, int(math.floor(lo / state.fine.step_deg))),
+                    grid=_trim(state.grid, int(math.floor(lo / state.grid.step_deg))))
+    return state, CyclesOut(tuple(ccs), tuple(ecs), tuple(skipped))
+
+
+def _start(state: CyclesState, phase: float) -> CyclesState:
+    cfg, n = state.config, state.n_cylinders
+    origin = state.fine.first * state.fine.step_deg + phase
+    half = 0.5 * CYCLE_DEG / n
+    next_k = tuple(math.ceil((origin - cfg.firing_tdc_deg[c] + 360.0) / CYCLE_DEG)
+                   for c in range(n))
+    next_engine = math.ceil((origin - cfg.firing_tdc_deg[0] + half) / CYCLE_DEG)
+    return replace(state, phase_deg=phase, origin_deg=origin, next_k=next_k,
+                   next_engine=next_engine)
+
+
+def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState, CyclesOut]:
+    """Add grid stretches; return the cylinder and engine cycles now complete.
+
+    Parameters
+    ----------
+    state : CyclesState
+    pressure : PressureOut
+        Output of :func:`~crankpress.process.pressure.pressure_step`.
+
+    Returns
+    -------
+    state : CyclesState
+    out : CyclesOut
+        ``cylinder_cycles`` (:class:`CylinderCycle`), ``engine_cycles``
+        (:class:`EngineCycle`) and ``skipped`` (:class:`SkippedCycle`).
+    """
+    fine, grid = state.fine, state.grid
+    for tr in pressure.fine:
+        fine = _put(fine, tr)
+    for tr in pressure.grid:
+        grid = _put(grid, tr)
+    state = replace(state, fine=fine, grid=grid)
+    if fine.values.shape[0] and fine.values.shape[1] != state.n_cylinders + 1:
+        raise ValueError(f"pressure traces have {fine.values.shape[1]} channels, expected "
+                         f"{state.n_cylinders} cylinders + manifold")
+    if not state.next_k:
+        if fine.values.shape[0] == 0:
+            return state, CyclesOut()
+        phase = state.phase_deg if state.phase_deg is not None else _detect_phase(state)
+        if phase is None:
+            return state, CyclesOut()
+        state = _start(state, phase)
+    return _advance(state, final=False)
+
+
+def cycles_flush(state: CyclesState) -> tuple[CyclesState, CyclesOut]:
+    """End of record: produce what can be, report the cycles left unfinished."""
+    if not state.next_k:
+        return state, CyclesOut()
+    state, out = _advance(state, final=True)
+    return state, out
+
+
+def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config=None):
+    """Offline driver: counter and analogue blocks -> (cylinder cycles, engine cycles, skipped).
+
+    Runs edges -> revolutions -> :func:`~crankpress.process.pressure.pressure_step` ->
+    :func:`cycles_step` over ``blocks`` (other block types are ignored) and flushes.
+    The same stages, fed block by block, serve a live stream.
+    """
+    from ..acquire.blocks import AnalogBlock, CounterBlock
+    from .edges import EdgeState, edges_step
+    from .pressure import PressureConfig, pressure_init, pressure_step
+    from .revolutions import RevolutionState, revolutions_step
+
+    pcfg = pressure_config if pressure_config is not None else PressureConfig()
+    ps = pressure_init(calibration, pcfg)
+    cs = cycles_init(cycles_config, pcfg.fine_step_deg, pcfg.grid_step_deg)
+    es, rs = EdgeState(), RevolutionState()
+    ccs, ecs, skipped = [], [], []
+
+    def collect(out):
+        ccs.extend(out.cylinder_cycles), ecs.extend(out.engine_cycles), skipped.extend(out.skipped)
+
+    for b in blocks:
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+            if not len(item):
+                continue
+        elif isinstance(b, AnalogBlock):
+            item = b
+        else:
+            continue
+        ps, pout = pressure_step(ps, item)
+        if pout.fine:
+            cs, out = cycles_step(cs, pout)
+            collect(out)
+    cs, out = cycles_flush(cs)
+    collect(out)
+    return ccs, ecs, skipped

@@ -1,0 +1,137 @@
+"""Per-cycle combustion figures and per-test-point statistics.
+
+From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
+
+* ``pmax_bar``, ``theta_pmax_deg``: the highest sample between -90 and +120 deg, refined
+  by a least-squares parabola through the samples within ``pmax_fit_half_width_deg`` of
+  it (a 3-point parabola on noisy 0.1 deg data scatters by several tenths of a degree;
+  the fit averages the noise, a wide window would pull the vertex to the skewed flank);
+* ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
+  -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
+  ``sum p dV / V_s`` on the fine grid, the same rule as the simulator's truth;
+* ``mfb10/50/90_deg`` and ``heat_j`` from the apparent heat release
+  (:mod:`.heat_release`) over ``hr_window_deg``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..engine import EngineGeometry
+from .heat_release import apparent_heat_release_j, mfb_angles_deg
+
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "pmax_refined",
+           "imep_bar", "point_statistics"]
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """Settings of the per-cycle figures (angles local to the firing TDC, deg)."""
+
+    pmax_search_deg: tuple = (-90.0, 120.0)
+    pmax_fit_half_width_deg: float = 4.0
+    pmax_fit_degree: int = 4
+    polytropic_n: float = 1.30
+    hr_window_deg: tuple = (-60.0, 110.0)
+
+
+@dataclass(frozen=True)
+class CycleMetrics:
+    """Figures of one cylinder cycle."""
+
+    cycle: int
+    cylinder: int
+    pmax_bar: float
+    theta_pmax_deg: float
+    imep_net_bar: float
+    imep_gross_bar: float
+    pmep_bar: float
+    mfb10_deg: float
+    mfb50_deg: float
+    mfb90_deg: float
+    heat_j: float
+
+
+def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=4.0, degree=4):
+    """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
+
+    Parameters
+    ----------
+    theta_deg, p_bar : ndarray (n,)
+        Uniform angle grid (deg) and pressure (bar).
+    """
+    th = np.asarray(theta_deg, dtype=np.float64)
+    p = np.asarray(p_bar, dtype=np.float64)
+    ia, ib = np.searchsorted(th, search_deg)
+    i = ia + int(np.argmax(p[ia:ib]))
+    step = th[1] - th[0]
+    h = max(1, int(round(half_width_deg / step)))
+    lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
+    x = th[lo:hi] - th[i]
+    coef = np.polyfit(x / half_width_deg, p[lo:hi], degree)
+    # vertex: the stationary point of the fitted polynomial nearest the top sample
+    roots = np.roots(np.polyder(coef))
+    roots = roots[np.isreal(roots)].real
+    roots = roots[np.abs(roots) <= 1.0]
+    if roots.size == 0:
+        return float(p[i]), float(th[i])
+    u = roots[np.argmax(np.polyval(coef, roots))]
+    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
+
+
+def imep_bar(theta_local_deg, p_bar, geometry: EngineGeometry, lo_deg=-360.0, hi_deg=360.0):
+    """Indicated mean effective pressure between two local angles, bar (trapezoidal)."""
+    th = np.asarray(theta_local_deg, dtype=np.float64)
+    i0 = int(np.searchsorted(th, lo_deg - 1e-9))
+    i1 = int(np.searchsorted(th, hi_deg + 1e-9))
+    th, p = th[i0:i1], np.asarray(p_bar, dtype=np.float64)[i0:i1]
+    dv = np.diff(geometry.cylinder_volume_m3(th))
+    return float(np.sum(0.5 * (p[1:] + p[:-1]) * dv) / geometry.swept_volume_m3)
+
+
+def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
+    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle`."""
+    cfg = config if config is not None else MetricsConfig()
+    th, p = cc.theta_local_deg, cc.p_bar
+    pmax, theta_pmax = pmax_refined(th, p, cfg.pmax_search_deg, cfg.pmax_fit_half_width_deg,
+                                    cfg.pmax_fit_degree)
+    net = imep_bar(th, p, geometry, -360.0, 360.0)
+    gross = imep_bar(th, p, geometry, -180.0, 180.0)
+    i0, i1 = np.searchsorted(th, [cfg.hr_window_deg[0] - 1e-9, cfg.hr_window_deg[1] + 1e-9])
+    q = apparent_heat_release_j(th[i0:i1], p[i0:i1], geometry, cfg.polytropic_n)
+    mfb = mfb_angles_deg(th[i0:i1], q)
+    return CycleMetrics(cc.cycle, cc.cylinder, pmax, theta_pmax, net, gross, gross - net,
+                        float(mfb[0]), float(mfb[1]), float(mfb[2]), float(q[-1]))
+
+
+def point_statistics(metrics) -> dict:
+    """Test-point statistics of a list of :class:`CycleMetrics`.
+
+    Returns
+    -------
+    dict
+        ``{"all": {...}, 1: {...}, 2: {...}, ...}`` per cylinder; each maps
+        ``"<field>_mean"`` and ``"<field>_std"`` for every figure, plus ``n_cycles``,
+        ``cov_imep_net_pct`` and ``cov_pmax_pct`` (100 std / mean).
+    """
+    if not metrics:
+        raise ValueError("point_statistics needs at least one cycle")
+    rows = [asdict(m) for m in metrics]
+    fields = [k for k in rows[0] if k not in ("cycle", "cylinder")]
+
+    def stats(sel):
+        d = {"n_cycles": len(sel)}
+        for f in fields:
+            v = np.array([r[f] for r in sel], dtype=np.float64)
+            d[f + "_mean"] = float(np.nanmean(v))
+            d[f + "_std"] = float(np.nanstd(v, ddof=1)) if len(sel) > 1 else 0.0
+        d["cov_imep_net_pct"] = 100.0 * d["imep_net_bar_std"] / d["imep_net_bar_mean"]
+        d["cov_pmax_pct"] = 100.0 * d["pmax_bar_std"] / d["pmax_bar_mean"]
+        return d
+
+    out = {"all": stats(rows)}
+    for c in sorted({r["cylinder"] for r in rows}):
+        out[c] = stats([r for r in rows if r["cylinder"] == c])
+    return out

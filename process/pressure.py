@@ -1,0 +1,354 @@
+"""ADC samples -> uniform crank-angle grids (trigger frame), method.md section 4.
+
+Both the ADC and the encoder counters start at the same trigger (the first 1-ppr edge),
+so ADC sample ``n`` is at ``t = n / fs`` on the counters' time axis. Every fine-track
+edge of a valid revolution is a node ``(theta = 360 r + mark_deg[k], t)`` of the
+crank angle <-> time map (``mark_deg`` from the encoder calibration). For each grid
+angle ``theta_j = j * step`` the stage finds its time ``t_j`` by the local cubic
+:func:`~crankpress.process.interp.lagrange4` through the nodes (the same map and the
+same grid times as :mod:`crankpress.process.kinematics`, so pressure and kinematics
+share their grid points), then the value of each channel at ``t_j`` by the 4-point
+Lagrange cubic through the uniformly spaced ADC samples around it.
+
+Two grids are produced:
+
+* the **fine** grid (default 0.1 deg), unfiltered: the full bandwidth of the ADC, used
+  for Pmax, its angle, IMEP and heat release. At 100 kS/s and 1000 rpm the ADC takes a
+  sample every 0.06 deg, so the fine grid keeps the signal content (only white noise
+  above 5 cycles/deg folds, its variance is unchanged).
+* the **grid** (default 1 deg), the fine grid low-passed by a zero-phase windowed-sinc
+  FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist, 0.8 by default = 0.4
+  cycles/deg = 2.4 kHz at 1000 rpm, 4.8 kHz at 2000 rpm) and decimated. The cut-off is
+  an order (angle-domain) cut-off, well above the ~1 kHz below which method.md warns
+  that Pmax and its location visibly change; the measured effect is in
+  docs/processing-pressure.md.
+
+Angles are in the *trigger frame* (0 = the trigger TDC); :mod:`.cycles` finds the
+firing TDC and moves to the convention frame. A flagged revolution breaks the node map:
+grid points whose stencil would need it are never produced (the output jumps in index),
+and downstream stages skip the cycles that touch the hole.
+
+Stage contract: ``pressure_step(state, item) -> (state, PressureOut)`` with ``item`` an
+:class:`~crankpress.acquire.blocks.AnalogBlock` or a
+:class:`~crankpress.process.revolutions.Revolutions`, in any interleaving; pure. Each
+output value depends only on the samples and nodes of its own stencil, computed by the
+same arithmetic, so the output does not depend on how the input was split (bit-exact).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numba
+import numpy as np
+import scipy.signal
+
+from ..acquire.blocks import AnalogBlock
+from .calibration import EncoderCalibration
+from .interp import _lagrange4
+from .revolutions import Revolutions
+
+__all__ = ["PressureConfig", "AngleTrace", "PressureOut", "PressureState", "pressure_init",
+           "pressure_step", "grid_fir", "PressureInputError"]
+
+
+class PressureInputError(ValueError):
+    """An analogue block does not fit the stream (wrong channels, gap, rate change)."""
+
+
+@dataclass(frozen=True)
+class PressureConfig:
+    """Settings of the angle resampling.
+
+    Parameters
+    ----------
+    cylinder_channels : tuple of str
+        Piezo channels, cylinder 1 first (relative bar).
+    manifold_channel : str
+        Absolute manifold pressure channel (bar).
+    fine_step_deg : float
+        Step of the unfiltered fine grid, deg; must divide ``grid_step_deg`` and 180.
+    grid_step_deg : float
+        Step of the low-passed output grid, deg.
+    grid_cutoff : float
+        FIR cut-off as a fraction of the grid's Nyquist frequency (0 < f <= 1).
+    fir_half_width : int
+        FIR half-length in grid steps (taps = 2 * half_width * ratio + 1).
+    kaiser_beta : float
+        Kaiser window parameter of the FIR.
+    """
+
+    cylinder_channels: tuple = ("p_cyl1", "p_cyl2", "p_cyl3")
+    manifold_channel: str = "p_man"
+    fine_step_deg: float = 0.1
+    grid_step_deg: float = 1.0
+    grid_cutoff: float = 0.8
+    fir_half_width: int = 4
+    kaiser_beta: float = 6.0
+
+    def __post_init__(self):
+        r = self.grid_step_deg / self.fine_step_deg
+        if self.fine_step_deg <= 0 or abs(r - round(r)) > 1e-9 or round(r) < 1:
+            raise ValueError(f"grid_step_deg {self.grid_step_deg} must be a whole multiple of "
+                             f"fine_step_deg {self.fine_step_deg}")
+        q = 180.0 / self.fine_step_deg
+        if abs(q - round(q)) > 1e-9:
+            raise ValueError(f"fine_step_deg {self.fine_step_deg} must divide 180 deg")
+        if not 0.0 < self.grid_cutoff <= 1.0:
+            raise ValueError(f"grid_cutoff must lie in (0, 1], got {self.grid_cutoff}")
+
+    @property
+    def ratio(self) -> int:
+        """Fine samples per grid step."""
+        return int(round(self.grid_step_deg / self.fine_step_deg))
+
+    @property
+    def channels(self) -> tuple:
+        """All channels in output column order: cylinders, then the manifold."""
+        return tuple(self.cylinder_channels) + (self.manifold_channel,)
+
+
+def grid_fir(cfg: PressureConfig) -> np.ndarray:
+    """Taps of the anti-alias FIR on the fine grid (odd length, unit DC gain)."""
+    ratio = cfg.ratio
+    n = 2 * cfg.fir_half_width * ratio + 1
+    if ratio == 1:
+        h = np.zeros(n)
+        h[n // 2] = 1.0
+        return h
+    cutoff = cfg.grid_cutoff / ratio  # fraction of the fine grid's Nyquist
+    h = scipy.signal.firwin(n, cutoff, window=("kaiser", cfg.kaiser_beta))
+    return h / h.sum()
+
+
+@dataclass(frozen=True)
+class AngleTrace:
+    """A contiguous stretch of a uniform crank-angle grid (trigger frame).
+
+    Row ``i`` is at ``(first_index + i) * step_deg`` deg from the trigger TDC, passed
+    at ``t_s[i]`` s. ``values_bar`` columns follow ``channels`` (piezo relative bar,
+    manifold absolute bar).
+    """
+
+    first_index: int
+    step_deg: float
+    t_s: np.ndarray  # (n,)
+    values_bar: np.ndarray  # (n, n_channels)
+    channels: tuple
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def theta_deg(self) -> np.ndarray:
+        return (self.first_index + np.arange(len(self))) * self.step_deg
+
+
+@dataclass(frozen=True)
+class PressureOut:
+    """Output of one step: new stretches of the fine and of the (filtered) grid."""
+
+    fine: tuple = ()
+    grid: tuple = ()
+
+
+def _empty(shape=(0,)):
+    return np.zeros(shape)
+
+
+@dataclass(frozen=True)
+class PressureState:
+    """What the stage carries between inputs (see :func:`pressure_init`)."""
+
+    config: PressureConfig
+    mark_deg: np.ndarray
+    fir: np.ndarray
+    timebase_hz: float = 80.0e6
+    sample_rate_hz: float = 0.0
+    col: tuple = ()  # column of each output channel in the analogue blocks
+    samples_first: int = 0  # ADC sample index of samples[0]
+    samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))
+    next_sample: int = 0  # expected first_sample of the next analogue block
+    node_theta: np.ndarray = field(default_factory=_empty)
+    node_t: np.ndarray = field(default_factory=_empty)
+    last_rev: int = -2
+    next_fine: int = 0  # next fine grid index to compute
+    fine_first: int = 0  # fine grid index of fine_buf[0] (FIR input)
+    fine_buf: np.ndarray = field(default_factory=lambda: _empty((0, 0)))
+    fine_t: np.ndarray = field(default_factory=_empty)
+    next_grid: int = 0
+
+
+def pressure_init(calibration: EncoderCalibration | None = None,
+                  config: PressureConfig | None = None,
+                  timebase_hz: float = 80.0e6) -> PressureState:
+    """Initial state; ``calibration`` gives the true mark angles (nominal if ``None``)."""
+    cal = calibration if calibration is not None else EncoderCalibration.nominal()
+    cfg = config if config is not None else PressureConfig()
+    return PressureState(config=cfg, mark_deg=np.asarray(cal.mark_deg, dtype=np.float64),
+                         fir=grid_fir(cfg), timebase_hz=float(timebase_hz))
+
+
+@numba.njit(cache=True)
+def _interp_samples(samples, first, u, out):
+    """4-point Lagrange cubic through uniformly spaced samples.
+
+    ``samples`` (n, n_ch) starts at sample index ``first``; ``u`` (m,) are fractional
+    sample indices with ``first + 1 <= floor(u) <= first + n - 3``; ``out`` (m, n_ch).
+    """
+    for j in range(u.shape[0]):
+        i0 = int(math.floor(u[j]))
+        s = u[j] - i0
+        w0 = -s * (s - 1.0) * (s - 2.0) / 6.0
+        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) / 2.0
+        w2 = -(s + 1.0) * s * (s - 2.0) / 2.0
+        w3 = (s + 1.0) * s * (s - 1.0) / 6.0
+        k = i0 - first
+        for c in range(samples.shape[1]):
+            out[j, c] = (w0 * samples[k - 1, c] + w1 * samples[k, c]
+                         + w2 * samples[k + 1, c] + w3 * samples[k + 2, c])
+
+
+@numba.njit(cache=True)
+def _fir_decimate(x, h, ratio, start, n_out, out):
+    """``out[m] = sum_k h[k] x[start + m ratio + k]`` (``x`` (n, n_ch), ``out`` (n_out, n_ch))."""
+    nt = h.shape[0]
+    for m in range(n_out):
+        base = start + m * ratio
+        for c in range(x.shape[1]):
+            acc = 0.0
+            for k in range(nt):
+                acc += h[k] * x[base + k, c]
+            out[m, c] = acc
+
+
+def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
+    cfg = state.config
+    if not state.col:
+        try:
+            col = tuple(block.channel_index(name) for name in cfg.channels)
+        except KeyError as exc:
+            raise PressureInputError(f"analogue block at sample {block.first_sample}: {exc.args[0]}") from None
+        state = replace(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
+                        samples=np.zeros((0, len(col))), samples_first=block.first_sample,
+                        next_sample=block.first_sample)
+    if block.first_sample != state.next_sample:
+        raise PressureInputError(
+            f"analogue block starts at sample {block.first_sample}, expected {state.next_sample} "
+            f"({block.first_sample - state.next_sample} samples lost or repeated)")
+    if block.sample_rate_hz != state.sample_rate_hz:
+        raise PressureInputError(f"analogue sample rate changed from {state.sample_rate_hz} to "
+                                 f"{block.sample_rate_hz} Hz at sample {block.first_sample}")
+    vals = np.column_stack([block.values(block.channels[i].name) for i in state.col]) \
+        if len(block) else np.zeros((0, len(state.col)))
+    return replace(state, samples=np.concatenate((state.samples, vals)),
+                   next_sample=block.first_sample + len(block))
+
+
+def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
+    theta, t, last = state.node_theta, state.node_t, state.last_rev
+    for i in range(len(revs)):
+        r = int(revs.index[i])
+        if not revs.valid[i]:
+            theta, t, last = _empty(), _empty(), -2  # the map breaks here
+            continue
+        if r != last + 1:
+            theta, t = _empty(), _empty()
+        theta = np.concatenate((theta, 360.0 * r + state.mark_deg))
+        t = np.concatenate((t, revs.mark_ticks[i] / state.timebase_hz))
+        last = r
+    return replace(state, node_theta=theta, node_t=t, last_rev=last)
+
+
+def _produce_fine(state: PressureState):
+    """Compute every fine grid point whose node and sample stencils are complete."""
+    cfg = state.config
+    th, tn = state.node_theta, state.node_t
+    if th.shape[0] < 4 or state.samples.shape[0] < 4 or state.sample_rate_hz <= 0:
+        return state, None
+    step = cfg.fine_step_deg
+    j0 = max(state.next_fine, int(math.ceil(th[1] / step - 1e-9)))
+    while j0 * step < th[1]:
+        j0 += 1
+    j1 = int(math.ceil(th[-2] / step))  # exclusive: theta < th[-2]
+    while j1 > j0 and (j1 - 1) * step >= th[-2]:
+        j1 -= 1
+    if j1 <= j0:
+        return state, None
+    q = np.arange(j0, j1) * step
+    t = np.empty(q.shape[0])
+    _lagrange4(th, tn, q, t)
+    u = t * state.sample_rate_hz
+    first, n = state.samples_first, state.samples.shape[0]
+    ok = (np.floor(u) >= first + 1) & (np.floor(u) <= first + n - 3)
+    if not ok[0]:
+        if np.floor(u[0]) < first + 1:  # the samples were trimmed away (cannot happen in order)
+            raise PressureInputError(f"ADC samples before {first} are needed at {q[0]:.1f} deg")
+        return state, None
+    m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
+    q, t, u = q[:m], t[:m], u[:m]
+    vals = np.empty((m, state.samples.shape[1]))
+    _interp_samples(state.samples, first, u, vals)
+    trace = AngleTrace(j0, step, t, vals, cfg.channels)
+    # trim: nodes well behind, samples before the last stencil
+    keep_s = max(int(math.floor(u[-1])) - 2 - first, 0)
+    keep_n = max(int(np.searchsorted(th, q[-1] - 3.0)) - 2, 0)
+    state = replace(state, next_fine=j0 + m, samples=state.samples[keep_s:],
+                    samples_first=first + keep_s, node_theta=th[keep_n:], node_t=tn[keep_n:])
+    return state, trace
+
+
+def _produce_grid(state: PressureState, fine: AngleTrace):
+    """Append a fine stretch to the FIR buffer; compute the grid points now complete."""
+    cfg = state.config
+    ratio, half = cfg.ratio, (state.fir.shape[0] - 1) // 2
+    buf, bt, first = state.fine_buf, state.fine_t, state.fine_first
+    if buf.shape[0] == 0 or first + buf.shape[0] != fine.first_index:
+        buf, bt, first = fine.values_bar, fine.t_s, fine.first_index  # hole: start afresh
+    else:
+        buf = np.concatenate((buf, fine.values_bar))
+        bt = np.concatenate((bt, fine.t_s))
+    last = first + buf.shape[0] - 1
+    m0 = max(state.next_grid, -(-(first + half) // ratio))
+    m1 = (last - half) // ratio  # inclusive
+    trace = None
+    if m1 >= m0:
+        n_out = m1 - m0 + 1
+        out = np.empty((n_out, buf.shape[1]))
+        _fir_decimate(buf, state.fir, ratio, m0 * ratio - half - first, n_out, out)
+        t = bt[np.arange(m0, m1 + 1) * ratio - first]
+        trace = AngleTrace(m0, cfg.grid_step_deg, t, out, cfg.channels)
+        keep = (m1 + 1) * ratio - half - first
+        buf, bt, first = buf[keep:], bt[keep:], first + keep
+        state = replace(state, next_grid=m1 + 1)
+    return replace(state, fine_buf=buf, fine_t=bt, fine_first=first), trace
+
+
+def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOut]:
+    """Add an analogue block or revolutions; return the grid stretches now complete.
+
+    Parameters
+    ----------
+    state : PressureState
+        From :func:`pressure_init` or the previous step.
+    item : AnalogBlock or Revolutions
+        ADC codes (converted with the channels' scalings) or indexed encoder edges.
+
+    Returns
+    -------
+    state : PressureState
+    out : PressureOut
+        ``fine`` and ``grid`` tuples of :class:`AngleTrace` (trigger frame), possibly empty.
+    """
+    if isinstance(item, AnalogBlock):
+        state = _add_samples(state, item)
+    elif isinstance(item, Revolutions):
+        state = _add_revolutions(state, item)
+    else:
+        raise TypeError(f"pressure_step takes AnalogBlock or Revolutions, not {type(item).__name__}")
+    state, fine = _produce_fine(state)
+    if fine is None:
+        return state, PressureOut()
+    state, grid = _produce_grid(state, fine)
+    return state, PressureOut((fine,), (grid,) if grid is not None else ())
