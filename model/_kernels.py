@@ -26,175 +26,193 @@ N_STATS = 6
 
 
 @njit
-def _feedback_sensitivity(W, V, hp, fb, l_out, c):
-    """``c[k-1] = dy(t)/dy(t-k)`` at fixed weights."""
-    m = W.shape[0]
-    for k in range(l_out):
-        s = 0.0
+def _feedback_sensitivity(WT, V, hp, a, fb, l_fb, c):
+    """``a[j] = V_j hp_j`` and ``c[k-1] = dy(t)/dy(t-k)`` at fixed weights."""
+    m = WT.shape[1]
+    for j in range(m):
+        a[j] = V[j + 1] * hp[j]
+    for k in range(l_fb):
+        acc = 0.0
         for j in range(m):
-            s += V[j + 1] * hp[j] * W[j, fb + k]
-        c[k] = s
+            acc += a[j] * WT[fb + k, j]
+        c[k] = acc
 
 
 @njit
-def _rtrl_total(W, V, x, h, hp, c, DV, DW, pos, l_out, gV_dir, tV, gW_dir, tW):
-    """Direct (BP) and total (RTRL) derivatives of ``y(t)`` w.r.t. V and W.
+def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc):
+    """Total derivatives of ``y(t)`` into the ring slot after ``pos``.
 
-    Fills ``gV_dir``, ``tV`` (m + 1,) and ``gW_dir``, ``tW`` (m, n). The ring buffers are
-    read, not written.
+    ``dy/dtheta = direct + sum_k c_k dy(t-k)/dtheta`` with ``direct = [1, h]`` for V and
+    ``a_j x_q`` for W (``WT`` layout (n, m)). Ring of ``l + 1`` slots; slot ``pos`` holds
+    ``y(t-1)``. Only the first ``l_fb`` sensitivities are used (0 = plain BP).
+
+    Returns
+    -------
+    new : int
+        Slot now holding ``dy(t)/dtheta``.
+    dd_v, dt_v, dd_w, dt_w : float
+        ``|direct|^2`` and ``direct . total`` for V and W (after clipping).
+    tt_v, tt_w : float
+        ``|total|^2`` (after clipping).
+    clipped : bool
     """
-    m, n = W.shape
-    gV_dir[0] = 1.0
+    n, m = WT.shape
+    n_slots = DV.shape[0]
+    new = (pos + 1) % n_slots
+    # V: direct [1, h]
+    DV[new, 0] = 1.0
     for j in range(m):
-        gV_dir[j + 1] = h[j]
-    for i in range(m + 1):
-        tV[i] = gV_dir[i]
-    for j in range(m):
-        a = V[j + 1] * hp[j]
-        for q in range(n):
-            gW_dir[j, q] = a * x[q]
-            tW[j, q] = gW_dir[j, q]
-    for k in range(l_out):
-        slot = (pos - k) % l_out
+        DV[new, j + 1] = h[j]
+    for k in range(l_fb):
+        sl = (pos - k) % n_slots
         ck = c[k]
         for i in range(m + 1):
-            tV[i] += ck * DV[slot, i]
+            DV[new, i] += ck * DV[sl, i]
+    dd_v = 1.0
+    dt_v = DV[new, 0]
+    tt_v = 0.0
+    for j in range(m):
+        dd_v += h[j] * h[j]
+        dt_v += h[j] * DV[new, j + 1]
+    for i in range(m + 1):
+        tt_v += DV[new, i] * DV[new, i]
+    # W: direct a_j x_q
+    dd_w = 0.0
+    dt_w = 0.0
+    tt_w = 0.0
+    for q in range(n):
+        xq = x[q]
         for j in range(m):
-            for q in range(n):
-                tW[j, q] += ck * DW[slot, j, q]
-
-
-@njit
-def _store_total(DV, DW, pos, l_out, tV, tW, clip):
-    """Write the newest total derivatives into the ring; returns (new pos, norm, clipped)."""
-    m, n = tW.shape
-    ss = 0.0
-    for i in range(tV.shape[0]):
-        ss += tV[i] * tV[i]
-    for j in range(m):
-        for q in range(n):
-            ss += tW[j, q] * tW[j, q]
-    norm = math.sqrt(ss)
-    f = 1.0
+            acc[j] = a[j] * xq
+        for k in range(l_fb):
+            sl = (pos - k) % n_slots
+            ck = c[k]
+            for j in range(m):
+                acc[j] += ck * DW[sl, q, j]
+        for j in range(m):
+            g = a[j] * xq
+            tot = acc[j]
+            DW[new, q, j] = tot
+            dd_w += g * g
+            dt_w += g * tot
+            tt_w += tot * tot
+    clipped = False
+    norm = math.sqrt(tt_v + tt_w)
     if clip > 0.0 and norm > clip:
+        clipped = True
         f = clip / norm
-    new = (pos + 1) % l_out
-    for i in range(tV.shape[0]):
-        DV[new, i] = f * tV[i]
-    for j in range(m):
+        for i in range(m + 1):
+            DV[new, i] *= f
         for q in range(n):
-            DW[new, j, q] = f * tW[j, q]
-    return new, norm, f < 1.0
+            for j in range(m):
+                DW[new, q, j] *= f
+        dt_v *= f
+        dt_w *= f
+        tt_v *= f * f
+        tt_w *= f * f
+    return new, dd_v, dt_v, tt_v, dd_w, dt_w, tt_w, clipped, norm
 
 
 @njit
-def _switch_rate(g_dir, g_tot, eps):
-    """Hybrid switch (beta = 1 keeps RTRL) and ``|g|^2`` of the chosen gradient."""
-    dd = 0.0
-    dt = 0.0
-    tt = 0.0
-    for i in range(g_dir.size):
-        dd += g_dir[i] * g_dir[i]
-        dt += g_dir[i] * g_tot[i]
-        tt += g_tot[i] * g_tot[i]
-    if dt >= eps * dd:
-        return True, tt
-    return False, dd
-
-
-@njit
-def _ragd_presentation(W, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
-                       W_sum, V_sum, stats):
+def _ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
+                       WT_sum, V_sum, stats):
     """Present one block (T samples) once, updating weights sample by sample.
 
-    ``x``, ``DV``, ``DW``, ``pos_arr[0]``, ``W``, ``V`` carry over between calls.
-    ``W_sum``/``V_sum`` accumulate the weights after every step (for the epoch's
-    time average). With ``teacher_forced`` the measured target is fed back and only
-    the direct (BP) gradient is used (series-parallel training).
+    ``WT`` is the transposed hidden weight matrix (n, m). ``x``, ``DV``, ``DW``,
+    ``pos_arr[0]``, ``WT``, ``V`` carry over between calls. ``WT_sum``/``V_sum``
+    accumulate the weights after every step (for the epoch's time average). With
+    ``teacher_forced`` the measured target is fed back and only the direct (BP)
+    gradient is used (series-parallel training).
     """
-    m, n = W.shape
+    n, m = WT.shape
     n_inputs = us.shape[1]
-    l_out = DV.shape[0]
+    l_out = DV.shape[0] - 1
     fb = n - l_out
     d = (fb - 1) // n_inputs - 1
+    l_fb = 0 if teacher_forced else l_out
+    s = np.empty(m)
     h = np.empty(m)
     hp = np.empty(m)
-    c = np.empty(l_out)
-    gV_dir = np.empty(m + 1)
-    tV = np.empty(m + 1)
-    gW_dir = np.empty((m, n))
-    tW = np.empty((m, n))
+    a = np.empty(m)
+    c = np.zeros(l_out)
+    acc = np.empty(m)
     alpha_v, alpha_w = hyp[H_ALPHA_V], hyp[H_ALPHA_W]
     mu_v, mu_w = hyp[H_MU_V], hyp[H_MU_W]
     eps, dz, clip = hyp[H_EPS_SWITCH], hyp[H_DEAD_ZONE], hyp[H_JAC_CLIP]
     pos = pos_arr[0]
     for t in range(us.shape[0]):
         _push_inputs(x, us[t], n_inputs, d)
-        y = _forward(W, V, x, h)
+        y = _forward(WT, V, x, s, h)
         for j in range(m):
             hp[j] = h[j] * (1.0 - h[j])
         e = ds[t] - y
         stats[S_SSE] += e * e
-        if teacher_forced:
-            for k in range(l_out):
-                c[k] = 0.0
-        else:
-            _feedback_sensitivity(W, V, hp, fb, l_out, c)
-        _rtrl_total(W, V, x, h, hp, c, DV, DW, pos, l_out, gV_dir, tV, gW_dir, tW)
-        if not teacher_forced:
-            pos, norm, clipped = _store_total(DV, DW, pos, l_out, tV, tW, clip)
-            if norm > stats[S_MAX_JAC]:
-                stats[S_MAX_JAC] = norm
-            if clipped:
-                stats[S_N_CLIPPED] += 1.0
+        _feedback_sensitivity(WT, V, hp, a, fb, l_fb, c)
+        pos, dd_v, dt_v, tt_v, dd_w, dt_w, tt_w, clipped, norm = _rtrl_step(
+            WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc)
+        if norm > stats[S_MAX_JAC]:
+            stats[S_MAX_JAC] = norm
+        if clipped:
+            stats[S_N_CLIPPED] += 1.0
         if abs(e) > dz:
             stats[S_N_UPDATES] += 1.0
-            rtrl_v, gv2 = _switch_rate(gV_dir, tV, eps)
-            rtrl_w, gw2 = _switch_rate(gW_dir.reshape(m * n), tW.reshape(m * n), eps)
-            gv = tV if rtrl_v else gV_dir
-            gw = tW if rtrl_w else gW_dir
-            stats[S_N_RTRL_V] += 1.0 if rtrl_v else 0.0
-            stats[S_N_RTRL_W] += 1.0 if rtrl_w else 0.0
-            kv = alpha_v * e / max(mu_v * gv2, 1.0)
-            kw = alpha_w * e / max(mu_w * gw2, 1.0)
-            for i in range(m + 1):
-                V[i] += kv * gv[i]
-            for j in range(m):
+            rtrl_v = dt_v >= eps * dd_v
+            rtrl_w = dt_w >= eps * dd_w
+            kv = alpha_v * e / max(mu_v * (tt_v if rtrl_v else dd_v), 1.0)
+            kw = alpha_w * e / max(mu_w * (tt_w if rtrl_w else dd_w), 1.0)
+            if rtrl_v:
+                stats[S_N_RTRL_V] += 1.0
+                for i in range(m + 1):
+                    V[i] += kv * DV[pos, i]
+            else:
+                V[0] += kv
+                for j in range(m):
+                    V[j + 1] += kv * h[j]
+            if rtrl_w:
+                stats[S_N_RTRL_W] += 1.0
                 for q in range(n):
-                    W[j, q] += kw * gw[j, q]
+                    for j in range(m):
+                        WT[q, j] += kw * DW[pos, q, j]
+            else:
+                for q in range(n):
+                    kx = kw * x[q]
+                    for j in range(m):
+                        WT[q, j] += kx * a[j]
         for i in range(m + 1):
             V_sum[i] += V[i]
-        for j in range(m):
-            for q in range(n):
-                W_sum[j, q] += W[j, q]
+        for q in range(n):
+            for j in range(m):
+                WT_sum[q, j] += WT[q, j]
         _push_output(x, ds[t] if teacher_forced else y, fb, l_out)
     pos_arr[0] = pos
 
 
 @njit
-def _closed_loop_derivatives(W, V, us, x, DV, DW, y_out, dV_out, dW_out):
+def _closed_loop_derivatives(WT, V, us, x, DV, DW, y_out, dV_out, dWT_out):
     """Fixed-weight closed loop with RTRL total derivatives of every output.
 
-    ``dV_out[t] = dy(t)/dV`` (T, m + 1) and ``dW_out[t] = dy(t)/dW`` (T, m, n).
+    ``dV_out[t] = dy(t)/dV`` (T, m + 1) and ``dWT_out[t] = dy(t)/dW^T`` (T, n, m).
     """
-    m, n = W.shape
+    n, m = WT.shape
     n_inputs = us.shape[1]
-    l_out = DV.shape[0]
+    l_out = DV.shape[0] - 1
     fb = n - l_out
     d = (fb - 1) // n_inputs - 1
+    s = np.empty(m)
     h = np.empty(m)
     hp = np.empty(m)
+    a = np.empty(m)
     c = np.empty(l_out)
-    gV_dir = np.empty(m + 1)
-    gW_dir = np.empty((m, n))
-    pos = l_out - 1
+    acc = np.empty(m)
+    pos = 0
     for t in range(us.shape[0]):
         _push_inputs(x, us[t], n_inputs, d)
-        y = _forward(W, V, x, h)
+        y = _forward(WT, V, x, s, h)
         for j in range(m):
             hp[j] = h[j] * (1.0 - h[j])
-        _feedback_sensitivity(W, V, hp, fb, l_out, c)
-        _rtrl_total(W, V, x, h, hp, c, DV, DW, pos, l_out, gV_dir, dV_out[t], gW_dir, dW_out[t])
-        pos, _, _ = _store_total(DV, DW, pos, l_out, dV_out[t], dW_out[t], 0.0)
+        _feedback_sensitivity(WT, V, hp, a, fb, l_out, c)
+        pos = _rtrl_step(WT, x, h, a, c, l_out, DV, DW, pos, 0.0, acc)[0]
+        dV_out[t] = DV[pos]
+        dWT_out[t] = DW[pos]
         y_out[t] = y
         _push_output(x, y, fb, l_out)

@@ -300,30 +300,76 @@ def _push_output(x, y_t, fb, l_out):
     x[fb] = y_t
 
 
+#: 2**k for k in [-64, 64], for the vectorisable exponential.
+_POW2 = np.ldexp(1.0, np.arange(-64, 65)).astype(np.float64)
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_INV_LN2 = 1.44269504088896338700e00
+#: logistic(s) is 1.0 (or < 4.3e-18) beyond this |s|.
+LOGISTIC_CLAMP = 40.0
+
+
 @njit
-def _forward(W, V, x, h):
-    """Hidden activations into ``h`` and the output ``y = V . [1, h]``."""
-    m, n = W.shape
+def _logistic(s):
+    """``1 / (1 + exp(-s))`` branch-free (so LLVM vectorises loops over neurons).
+
+    ``exp`` by range reduction ``z = k ln2 + r``, ``|r| <= ln2 / 2``, a degree-13
+    Taylor polynomial (truncation < 1e-17) and a table of ``2**k``; ``s`` is clamped to
+    +-40, where the logistic is 1.0 in double precision (or below 4.3e-18).
+    Agrees with ``1 / (1 + np.exp(-s))`` to a few ulp.
+    """
+    z = min(max(-s, -LOGISTIC_CLAMP), LOGISTIC_CLAMP)
+    kf = math.floor(z * _INV_LN2 + 0.5)
+    r = (z - kf * _LN2_HI) - kf * _LN2_LO
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return 1.0 / (1.0 + p * _POW2[int(kf) + 64])
+
+
+@njit
+def _forward(WT, V, x, s, h):
+    """Hidden activations into ``h`` and the output ``y = V . [1, h]``.
+
+    ``WT`` is the transposed hidden weight matrix, shape (n, m), so the inner loops run
+    over the neurons (contiguous, vectorised); ``s`` is scratch of shape (m,).
+    """
+    n, m = WT.shape
+    for j in range(m):
+        s[j] = 0.0
+    for q in range(n):
+        xq = x[q]
+        for j in range(m):
+            s[j] += WT[q, j] * xq
+    for j in range(m):
+        h[j] = _logistic(s[j])
     y = V[0]
     for j in range(m):
-        s = 0.0
-        for k in range(n):
-            s += W[j, k] * x[k]
-        hj = 1.0 / (1.0 + math.exp(-s))
-        h[j] = hj
-        y += V[j + 1] * hj
+        y += V[j + 1] * h[j]
     return y
 
 
 @njit
-def _closed_loop_kernel(W, V, us, x, n_inputs, d, l_out, y_out):
+def _closed_loop_kernel(WT, V, us, x, n_inputs, d, l_out, y_out):
     """Closed-loop run over ``us`` (scaled, (T, n_inputs)); ``x`` is updated in place."""
-    m = W.shape[0]
+    m = WT.shape[1]
     fb = 1 + n_inputs * (d + 1)
+    s = np.empty(m)
     h = np.empty(m)
     for t in range(us.shape[0]):
         _push_inputs(x, us[t], n_inputs, d)
-        y = _forward(W, V, x, h)
+        y = _forward(WT, V, x, s, h)
         y_out[t] = y
         _push_output(x, y, fb, l_out)
 
@@ -351,7 +397,7 @@ def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
     x = (np.array(regressor, dtype=np.float64) if regressor is not None
          else initial_state(config).regressor)
     y = np.empty(us.shape[0])
-    _closed_loop_kernel(np.ascontiguousarray(W, dtype=np.float64),
+    _closed_loop_kernel(np.ascontiguousarray(np.asarray(W, dtype=np.float64).T),
                         np.ascontiguousarray(V, dtype=np.float64), us, x,
                         config.n_inputs, config.input_delay, config.output_delay, y)
     return y, x

@@ -192,7 +192,8 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
                         v_range=cfg.init_v_range)
     m, n, l_out = narx_config.n_hidden, narx_config.n_regressors, narx_config.output_delay
     x = initial_state(narx_config).regressor
-    DV, DW = np.zeros((l_out, m + 1)), np.zeros((l_out, m, n))
+    WT = np.ascontiguousarray(W.T)
+    DV, DW = np.zeros((l_out + 1, m + 1)), np.zeros((l_out + 1, n, m))
     pos = np.zeros(1, dtype=np.int64)
     hyp = np.zeros(K.N_HYP)
     hyp[K.H_ALPHA_V], hyp[K.H_ALPHA_W] = cfg.alpha_v, cfg.alpha_w
@@ -208,11 +209,11 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
     best = (np.inf, 0, W.copy(), V.copy())
     for epoch in range(cfg.n_epochs):
         us, ds = blocks[epoch % len(blocks)]
-        W_sum, V_sum, stats = np.zeros_like(W), np.zeros_like(V), np.zeros(K.N_STATS)
-        K._ragd_presentation(W, V, us, ds, x, DV, DW, pos, hyp, teacher_forced,
-                             W_sum, V_sum, stats)
+        WT_sum, V_sum, stats = np.zeros_like(WT), np.zeros_like(V), np.zeros(K.N_STATS)
+        K._ragd_presentation(WT, V, us, ds, x, DV, DW, pos, hyp, teacher_forced,
+                             WT_sum, V_sum, stats)
         T = us.shape[0]
-        W_avg, V_avg = W_sum / T, V_sum / T
+        W_avg, V_avg = np.ascontiguousarray(WT_sum.T) / T, V_sum / T
         sc = validation_scores(W_avg, V_avg, narx_config, scaling, us_val, d_val, cfg.theta0_deg)
         row = {"train_rmse_bar": np.sqrt(stats[K.S_SSE] / T) * scaling.target_scale_bar,
                "val_rmse_bar": sc["rmse_bar"], "val_pmax_abs_pct": sc["pmax_abs_pct"],
@@ -230,14 +231,14 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
             best = (score, epoch + 1, W_avg, V_avg)
         if progress is not None:
             progress(epoch + 1, row["train_rmse_bar"], row["val_rmse_bar"])
-        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
+        if not (np.all(np.isfinite(WT)) and np.all(np.isfinite(V))):
             break
     info = {"trainer": "teacher_forced" if teacher_forced else "ragd",
             "best_epoch": int(best[1]), "ragd_config": asdict(cfg),
             "n_train_cycles": int(d_train.shape[0]), "n_val_cycles": int(d_val.shape[0]),
             "samples_per_cycle": int(spc)}
     model = NarxModel(narx_config, scaling, np.array(best[2]), np.array(best[3]), info)
-    return TrainResult(model, int(best[1]), curves, W.copy(), V.copy())
+    return TrainResult(model, int(best[1]), curves, np.ascontiguousarray(WT.T), V.copy())
 
 
 def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
@@ -270,7 +271,8 @@ def closed_loop_derivatives(W, V, config: NarxConfig, us):
     us = np.ascontiguousarray(us, dtype=np.float64).reshape(len(us), -1)
     m, n, l_out = W.shape[0], W.shape[1], config.output_delay
     T = us.shape[0]
-    y, dV, dW = np.empty(T), np.empty((T, m + 1)), np.empty((T, m, n))
-    K._closed_loop_derivatives(W, V, us, initial_state(config).regressor,
-                               np.zeros((l_out, m + 1)), np.zeros((l_out, m, n)), y, dV, dW)
-    return y, dV, dW
+    y, dV, dWT = np.empty(T), np.empty((T, m + 1)), np.empty((T, n, m))
+    K._closed_loop_derivatives(np.ascontiguousarray(W.T), V, us,
+                               initial_state(config).regressor, np.zeros((l_out + 1, m + 1)),
+                               np.zeros((l_out + 1, n, m)), y, dV, dWT)
+    return y, dV, np.ascontiguousarray(dWT.transpose(0, 2, 1))

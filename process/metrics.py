@@ -3,9 +3,11 @@
 From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 
 * ``pmax_bar``, ``theta_pmax_deg``: the highest sample between -90 and +120 deg, refined
-  by a least-squares parabola through the samples within ``pmax_fit_half_width_deg`` of
-  it (a 3-point parabola on noisy 0.1 deg data scatters by several tenths of a degree;
-  the fit averages the noise, a wide window would pull the vertex to the skewed flank);
+  by the vertex of a least-squares quartic through the samples within
+  ``pmax_fit_half_width_deg`` (8 deg) of it. A 3-point parabola on the noisy 0.1 deg data
+  scatters by ~0.8 deg; a least-squares parabola needs a window so wide (+-4 deg) to
+  average the noise that the skewed peak biases it (+0.05 deg); the quartic over +-8 deg
+  follows the skew (measured: max |error| 0.05 deg, 1000 rpm 10 Nm, see the docs);
 * ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
   -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
   ``sum p dV / V_s`` on the fine grid, the same rule as the simulator's truth;
@@ -31,7 +33,7 @@ class MetricsConfig:
     """Settings of the per-cycle figures (angles local to the firing TDC, deg)."""
 
     pmax_search_deg: tuple = (-90.0, 120.0)
-    pmax_fit_half_width_deg: float = 4.0
+    pmax_fit_half_width_deg: float = 8.0
     pmax_fit_degree: int = 4
     polytropic_n: float = 1.30
     hr_window_deg: tuple = (-60.0, 110.0)
@@ -54,7 +56,7 @@ class CycleMetrics:
     heat_j: float
 
 
-def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=4.0, degree=4):
+def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=8.0, degree=4):
     """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
 
     Parameters

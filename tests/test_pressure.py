@@ -1,0 +1,214 @@
+"""ADC samples -> crank-angle grids: kernels vs NumPy references, accuracy, chunking."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from crankpress.acquire.blocks import (AnalogBlock, AnalogChannel, CounterBlock, TruthPressure)
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.process.calibration import calibrate_from_blocks
+from crankpress.process.edges import EdgeState, edges_step
+from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate,
+                                         _interp_samples, grid_fir, pressure_init,
+                                         pressure_step)
+from crankpress.process.revolutions import RevolutionState, revolutions_step
+
+
+@functools.lru_cache(maxsize=None)
+def calibration():
+    return calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks()
+                                  if isinstance(b, CounterBlock)])
+
+
+@functools.lru_cache(maxsize=None)
+def recording(seed=0, cycles=12, speed_rpm=1000.0, load_nm=10.0):
+    tb = SimTestBed(speed_rpm=speed_rpm, load_nm=load_nm, cycles=cycles, seed=seed)
+    return tuple(tb.blocks()), tb.metadata()
+
+
+def run_pressure(blocks, cal, config=None):
+    """Feed counter and analogue blocks; return (fine, grid) as concatenated arrays."""
+    ps = pressure_init(cal, config)
+    es, rs = EdgeState(), RevolutionState()
+    fine, grid = [], []
+    for b in blocks:
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+        elif isinstance(b, AnalogBlock):
+            item = b
+        else:
+            continue
+        ps, out = pressure_step(ps, item)
+        fine.extend(out.fine), grid.extend(out.grid)
+    return fine, grid
+
+
+def _concat(traces):
+    for a, b in zip(traces[:-1], traces[1:]):
+        assert b.first_index == a.first_index + len(a)
+    return (traces[0].first_index, np.concatenate([t.theta_deg for t in traces]),
+            np.concatenate([t.values_bar for t in traces]), np.concatenate([t.t_s for t in traces]))
+
+
+def split_blocks(blocks, seed, max_samples=100_000, max_edges=5_000):
+    """Re-split counter and analogue blocks at random (log-uniform) sizes, time-ordered."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for b in blocks:
+        n = len(b) if isinstance(b, (CounterBlock, AnalogBlock)) else 0
+        if not n:
+            continue
+        top = max_samples if isinstance(b, AnalogBlock) else max_edges
+        i = 0
+        while i < n:
+            m = int(np.exp(rng.uniform(0.0, np.log(top))))
+            j = min(n, i + max(m, 1))
+            if isinstance(b, AnalogBlock):
+                fs = b.sample_rate_hz
+                out.append(AnalogBlock(b.channels, fs, b.first_sample + i, b.codes[i:j],
+                                       (b.first_sample + i) / fs))
+            else:
+                out.append(CounterBlock(b.channel, b.kind, b.timebase_hz, b.bits,
+                                        b.first_edge + i, b.ticks[i:j],
+                                        float(b.time_s if i == 0 else b.time_s + 1e-9 * i)))
+            i = j
+    # keep each stream in order; interleave them pseudo-randomly
+    streams = {}
+    for b in out:
+        key = b.channel if isinstance(b, CounterBlock) else "adc"
+        streams.setdefault(key, []).append(b)
+    merged = [streams["rev"].pop(0)]
+    keys = list(streams)
+    while any(streams.values()):
+        k = keys[int(rng.integers(len(keys)))]
+        if streams[k]:
+            merged.append(streams[k].pop(0))
+    return merged
+
+
+# ---- kernels vs plain NumPy -------------------------------------------------------------
+def test_interp_samples_matches_numpy_lagrange():
+    rng = np.random.default_rng(1)
+    samples = rng.standard_normal((50, 3))
+    first = 100
+    u = np.sort(rng.uniform(first + 1, first + 47, 200))
+    out = np.empty((200, 3))
+    _interp_samples(samples, first, u, out)
+    ref = np.empty_like(out)
+    for j, v in enumerate(u):
+        i0 = int(np.floor(v))
+        xs = np.arange(i0 - 1, i0 + 3, dtype=float)
+        for c in range(3):
+            coef = np.polyfit(xs, samples[xs.astype(int) - first, c], 3)
+            ref[j, c] = np.polyval(coef, v)
+    np.testing.assert_allclose(out, ref, atol=1e-9)
+    # a cubic is reproduced exactly
+    x = np.arange(first, first + 50, dtype=float)
+    cub = np.column_stack([0.1 * x**3 - x, x**2, np.ones_like(x)]) * 1e-3
+    _interp_samples(cub, first, u, out)
+    np.testing.assert_allclose(out[:, 0], 1e-3 * (0.1 * u**3 - u), rtol=1e-9)
+
+
+def test_fir_decimate_matches_numpy_convolution():
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((500, 2))
+    h = grid_fir(PressureConfig())
+    ratio, start, n_out = 10, 3, (500 - 3 - h.size) // 10 + 1
+    out = np.empty((n_out, 2))
+    _fir_decimate(x, h, ratio, start, n_out, out)
+    for c in range(2):
+        full = np.convolve(x[:, c], h[::-1], mode="valid")  # full[i] = sum_k h[k] x[i + k]
+        np.testing.assert_allclose(out[:, c], full[start::ratio][:n_out], atol=1e-12)
+
+
+def test_fir_response():
+    cfg = PressureConfig()
+    h = grid_fir(cfg)
+    assert h.size == 2 * cfg.fir_half_width * cfg.ratio + 1 and abs(h.sum() - 1) < 1e-12
+    w, resp = scipy.signal.freqz(h, worN=4096, fs=1.0 / cfg.fine_step_deg)  # cycles/deg
+    mag = np.abs(resp)
+    assert np.all(np.abs(mag[w <= 0.1] - 1.0) < 2e-3)  # flat to the 0.1 cycle/deg (36th order)
+    assert np.all(mag[w >= 0.6] < 0.05)  # folds back at most 5 % above 0.6 cycles/deg
+
+
+# ---- against the simulator's truth ---------------------------------------------------
+def _truth_pressure(blocks):
+    tp = [b for b in blocks if isinstance(b, TruthPressure)]
+    return tp[0].theta0_deg, np.concatenate([b.pressure_bar for b in tp]).astype(np.float64)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_grid_matches_truth_up_to_offset(seed):
+    blocks, meta = recording(seed)
+    fine, grid = run_pressure(blocks, calibration())
+    th0, p_true = _truth_pressure(blocks)
+    trig = meta["trigger_angle_deg"]
+    for traces, tol in ((fine[::3], 0.06), (grid, 0.05)):
+        for tr in traces:
+            th = tr.theta_deg + trig
+            on = np.abs(th - np.round(th)) < 1e-6
+            idx = np.round(th[on] - th0).astype(int)
+            ok = (idx >= 0) & (idx < p_true.shape[0])
+            rel = tr.values_bar[on][ok, :3]
+            diff = rel - p_true[idx[ok]]
+            # piezo is relative (reset at the trigger) with slow drift: remove a linear trend
+            for c in range(3):
+                a = np.polyfit(tr.t_s[on][ok], diff[:, c], 1)
+                resid = diff[:, c] - np.polyval(a, tr.t_s[on][ok])
+                assert np.abs(resid).max() < tol + 0.002 * p_true[idx[ok], c].max()
+
+
+def test_fir_changes_pmax_little():
+    """The 1 deg grid (0.4 cycle/deg FIR) keeps Pmax within 0.3 % of the fine grid."""
+    blocks, _ = recording(0)
+    fine, grid = run_pressure(blocks, calibration())
+    _, thf, pf, _ = _concat(fine)
+    _, thg, pg, _ = _concat(grid)
+    for c in range(3):
+        for lo in np.arange(thg[0] + 360, thg[-1] - 720, 720.0):
+            sf = (thf >= lo) & (thf < lo + 720)
+            sg = (thg >= lo) & (thg < lo + 720)
+            assert abs(pg[sg, c].max() / pf[sf, c].max() - 1) < 0.003
+
+
+# ---- stream contract ---------------------------------------------------------------------
+@pytest.mark.parametrize("split_seed", [3, 4])
+def test_chunk_size_invariance_bit_exact(split_seed):
+    blocks, _ = recording(0)
+    cal = calibration()
+    ref = run_pressure(blocks, cal)
+    got = run_pressure(split_blocks(blocks, split_seed), cal)
+    for a, b in zip(ref, got):
+        fa, tha, va, ta = _concat(a)
+        fb, thb, vb, tb = _concat(b)
+        assert fa == fb
+        np.testing.assert_array_equal(va, vb)
+        np.testing.assert_array_equal(ta, tb)
+
+
+def test_missing_channel_is_named():
+    blocks, _ = recording(0)
+    ana = next(b for b in blocks if isinstance(b, AnalogBlock))
+    ch = tuple(AnalogChannel("p_x" if c.name == "p_cyl2" else c.name, c.unit, c.volts_per_code,
+                             c.volts_offset, c.unit_per_volt, c.unit_offset) for c in ana.channels)
+    bad = AnalogBlock(ch, ana.sample_rate_hz, 0, ana.codes, 0.0)
+    with pytest.raises(PressureInputError, match="p_cyl2"):
+        pressure_step(pressure_init(calibration()), bad)
+
+
+def test_lost_samples_are_an_error():
+    blocks, _ = recording(0)
+    ana = [b for b in blocks if isinstance(b, AnalogBlock)]
+    st, _ = pressure_step(pressure_init(calibration()), ana[0])
+    with pytest.raises(PressureInputError, match="lost"):
+        pressure_step(st, ana[2])
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="multiple"):
+        PressureConfig(fine_step_deg=0.3, grid_step_deg=1.0)
