@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     from .acquire.commands import COMMANDS as ACQUIRE
     from .demo import add_demo
+    from .process.commands import COMMANDS as PROCESS
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -29,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
-    for add in ACQUIRE:
+    for add in ACQUIRE + PROCESS:
         add(sub)
     return parser
 
@@ -39,6 +40,7 @@ def main(argv=None) -> int:
     from .acquire.reader import RecordingError
     from .acquire.recorder import RecordingExistsError
     from .acquire.sources import SourceError
+    from .process.calibration import CalibrationError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -47,7 +49,8 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (RecordingError, RecordingExistsError, SourceError, FileNotFoundError, ValueError) as exc:
+    except (RecordingError, RecordingExistsError, SourceError, CalibrationError, FileExistsError,
+            FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -104,8 +104,8 @@ def test_interp_samples_matches_numpy_lagrange():
         i0 = int(np.floor(v))
         xs = np.arange(i0 - 1, i0 + 3, dtype=float)
         for c in range(3):
-            coef = np.polyfit(xs, samples[xs.astype(int) - first, c], 3)
-            ref[j, c] = np.polyval(coef, v)
+            coef = np.polyfit(xs - i0, samples[xs.astype(int) - first, c], 3)
+            ref[j, c] = np.polyval(coef, v - i0)
     np.testing.assert_allclose(out, ref, atol=1e-9)
     # a cubic is reproduced exactly
     x = np.arange(first, first + 50, dtype=float)
@@ -172,7 +172,9 @@ def test_fir_changes_pmax_little():
     for c in range(3):
         for lo in np.arange(thg[0] + 360, thg[-1] - 720, 720.0):
             sf = (thf >= lo) & (thf < lo + 720)
-            sg = (thg >= lo) & (thg < lo + 720)
+            peak = thf[sf][np.argmax(pf[sf, c])]
+            sg = np.abs(thg - peak) < 10.0
+            sf = np.abs(thf - peak) < 10.0
             assert abs(pg[sg, c].max() / pf[sf, c].max() - 1) < 0.003
 
 
