@@ -286,3 +286,98 @@ BLOCK_TYPES = (
     MergedPressure,
     CycleMetrics,
 )
+
+
+# -- blocks appended with the acquisition adapters (CAN, TDMS, sampled signals) -------
+
+
+@dataclass(frozen=True, eq=False)
+class ToothBlock:
+    """Consecutive crank-wheel tooth edges, timestamped by a free-running timer.
+
+    The tooth-wheel counterpart of :class:`CounterBlock`, as a production ECU or a
+    capture board delivers it (e.g. over CAN, docs/can-frame-layout.md).
+
+    Attributes
+    ----------
+    channel : str
+        Wheel name, e.g. ``"crank"``.
+    timer_hz : float
+        Frequency of the timer that latched the edges, Hz.
+    bits : int
+        Timer width; values wrap modulo ``2**bits``.
+    first_tooth : int
+        Sequence number of the first tooth in this block (0 = first tooth recorded);
+        consecutive blocks continue without gaps unless teeth were lost.
+    ticks : ndarray of uint32, shape (n,)
+        Latched timer values.
+    gap : ndarray of uint8, shape (n,)
+        1 where the tooth is the first one after the missing-tooth gap, else 0.
+    teeth : int
+        Tooth positions of the wheel including the missing ones (60 for a 60-2 wheel).
+    missing : int
+        Missing teeth forming the gap (2 for a 60-2 wheel).
+    time_s : float
+        Time of the first tooth, s since the recording's first tooth.
+    """
+
+    channel: str
+    timer_hz: float
+    bits: int
+    first_tooth: int
+    ticks: np.ndarray
+    gap: np.ndarray
+    teeth: int
+    missing: int
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.ticks.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class CanFrameBlock:
+    """Raw CAN / CAN FD frames exactly as received, in arrival order.
+
+    Attributes
+    ----------
+    channel : str
+        Bus name (the python-can channel, or the log file's channel).
+    timestamp_s : ndarray of float64, shape (n,)
+        Receive time of each frame on the receiver's clock, s since the first frame
+        of the recording's stream.
+    arbitration_id : ndarray of uint32, shape (n,)
+        CAN identifiers (11 or 29 bit).
+    dlc : ndarray of uint8, shape (n,)
+        Data length of each frame in bytes (0..8 classic, up to 64 for CAN FD).
+    data : ndarray of uint8, shape (sum(dlc),)
+        The payloads, concatenated; frame ``i`` is ``data[off[i]:off[i] + dlc[i]]``
+        with ``off = cumsum(dlc) - dlc``.
+    is_fd : ndarray of uint8, shape (n,)
+        1 for a CAN FD frame.
+    is_extended : ndarray of uint8, shape (n,)
+        1 for a 29-bit identifier.
+    time_s : float
+        ``timestamp_s[0]``.
+    """
+
+    channel: str
+    timestamp_s: np.ndarray
+    arbitration_id: np.ndarray
+    dlc: np.ndarray
+    data: np.ndarray
+    is_fd: np.ndarray
+    is_extended: np.ndarray
+    time_s: float
+
+    def __len__(self) -> int:
+        return int(self.arbitration_id.shape[0])
+
+    def payloads(self) -> list:
+        """Payload of each frame, as bytes."""
+        off = np.concatenate([[0], np.cumsum(self.dlc.astype(np.int64))])
+        raw = self.data.tobytes()
+        return [raw[off[i]:off[i + 1]] for i in range(len(self))]
+
+
+BLOCK_TYPES = BLOCK_TYPES + (ToothBlock, CanFrameBlock)

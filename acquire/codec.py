@@ -46,6 +46,10 @@ def topic_for(block) -> str:
     name = type(block).__name__
     if name == "CounterBlock":
         return f"/raw/encoder/{block.channel}"
+    if name == "ToothBlock":
+        return f"/raw/teeth/{block.channel}"
+    if name == "CanFrameBlock":
+        return f"/raw/can/{block.channel}"
     try:
         return _FIXED_TOPICS[name]
     except KeyError:

@@ -136,6 +136,28 @@ MESSAGES = {
         ("time_s", "double"),
         ("source", "string"),
     ],
+    # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
+    "ToothBlock": [
+        ("channel", "string"),
+        ("timer_hz", "double"),
+        ("bits", "uint32"),
+        ("first_tooth", "uint64"),
+        ("ticks", "array:<u4"),
+        ("gap", "array:|u1"),
+        ("teeth", "uint32"),
+        ("missing", "uint32"),
+        ("time_s", "double"),
+    ],
+    "CanFrameBlock": [
+        ("channel", "string"),
+        ("timestamp_s", "array:<f8"),
+        ("arbitration_id", "array:<u4"),
+        ("dlc", "array:|u1"),
+        ("data", "array:|u1"),
+        ("is_fd", "array:|u1"),
+        ("is_extended", "array:|u1"),
+        ("time_s", "double"),
+    ],
 }
 
 _F = descriptor_pb2.FieldDescriptorProto

@@ -162,10 +162,11 @@ def summarise(metrics: CycleMetrics) -> dict:
     """
     pm, pp = metrics.pmax_meas_bar, metrics.pmax_pred_bar
     ok = np.isfinite(pm) & np.isfinite(pp)
-    if ok.sum() > 2 and np.std(pp[ok]) > 0:
+    if ok.sum() > 2 and np.std(pp[ok]) > 1e-9 * np.abs(pp[ok]).mean():
         # correlation over cycles, per cylinder, then averaged
         corrs = [np.corrcoef(pm[ok[:, c], c], pp[ok[:, c], c])[0, 1]
-                 for c in range(pm.shape[1]) if ok[:, c].sum() > 2 and np.std(pp[ok[:, c], c]) > 0]
+                 for c in range(pm.shape[1]) if ok[:, c].sum() > 2
+                 and np.std(pp[ok[:, c], c]) > 1e-9 * np.abs(pp[ok[:, c], c]).mean()]
         corr = float(np.mean(corrs)) if corrs else float("nan")
     else:
         corr = float("nan")
@@ -181,10 +182,10 @@ def summarise(metrics: CycleMetrics) -> dict:
 
 
 _COLUMNS = (
-    ("mean |Pmax err| %", "pmax_err_pct", "mean_abs"),
+    ("mean abs Pmax err %", "pmax_err_pct", "mean_abs"),
     ("Pmax bias %", "pmax_err_pct", "mean"),
     ("2s Pmax %", "pmax_err_pct", "two_sigma"),
-    ("mean |theta err| deg", "theta_err_deg", "mean_abs"),
+    ("mean abs theta err deg", "theta_err_deg", "mean_abs"),
     ("theta bias deg", "theta_err_deg", "mean"),
     ("2s theta deg", "theta_err_deg", "two_sigma"),
     ("MSE bar^2", "mse_bar2", "mean"),

@@ -300,42 +300,10 @@ def _push_output(x, y_t, fb, l_out):
     x[fb] = y_t
 
 
-#: 2**k for k in [-64, 64], for the vectorisable exponential.
-_POW2 = np.ldexp(1.0, np.arange(-64, 65)).astype(np.float64)
-_LN2_HI = 6.93147180369123816490e-01
-_LN2_LO = 1.90821492927058770002e-10
-_INV_LN2 = 1.44269504088896338700e00
-#: logistic(s) is 1.0 (or < 4.3e-18) beyond this |s|.
-LOGISTIC_CLAMP = 40.0
-
-
 @njit
 def _logistic(s):
-    """``1 / (1 + exp(-s))`` branch-free (so LLVM vectorises loops over neurons).
-
-    ``exp`` by range reduction ``z = k ln2 + r``, ``|r| <= ln2 / 2``, a degree-13
-    Taylor polynomial (truncation < 1e-17) and a table of ``2**k``; ``s`` is clamped to
-    +-40, where the logistic is 1.0 in double precision (or below 4.3e-18).
-    Agrees with ``1 / (1 + np.exp(-s))`` to a few ulp.
-    """
-    z = min(max(-s, -LOGISTIC_CLAMP), LOGISTIC_CLAMP)
-    kf = math.floor(z * _INV_LN2 + 0.5)
-    r = (z - kf * _LN2_HI) - kf * _LN2_LO
-    p = 1.0 / 6227020800.0
-    p = p * r + 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r + 1.0
-    p = p * r + 1.0
-    return 1.0 / (1.0 + p * _POW2[int(kf) + 64])
+    """``1 / (1 + exp(-s))`` (lambda = 1)."""
+    return 1.0 / (1.0 + math.exp(-s))
 
 
 @njit

@@ -68,12 +68,12 @@ class RagdConfig:
 
     alpha_v: float = 0.9
     alpha_w: float = 0.9
-    mu_v: float = 1000.0
-    mu_w: float = 1000.0
+    mu_v: float = 10.0
+    mu_w: float = 10.0
     eps_switch: float = 0.01
     dead_zone_bar: float = 0.0
     jacobian_clip: float = 1.0e3
-    n_epochs: int = 300
+    n_epochs: int = 500
     cycles_per_epoch: int = 10
     block_schedule: str = "repeat"
     selection: str = "pmax_theta"

@@ -34,10 +34,11 @@ Stage contract: ``cycles_step(state, PressureOut) -> (state, CyclesOut)``, pure,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .state import evolve
 from ..conventions import CYCLE_DEG, FIRING_TDC_DEG
 from .pressure import AngleTrace, PressureOut
 
@@ -141,18 +142,18 @@ class _Buf:
 def _put(buf: _Buf, tr: AngleTrace) -> _Buf:
     vals, t = tr.values_bar, tr.t_s
     if buf.values.shape[0] == 0:
-        return replace(buf, first=tr.first_index, values=vals, t_s=t)
+        return evolve(buf, first=tr.first_index, values=vals, t_s=t)
     gap = tr.first_index - buf.end
     if gap < 0:
         raise ValueError(f"pressure grid index {tr.first_index} repeats (buffer ends at {buf.end})")
     pad = np.full((gap, vals.shape[1]), np.nan)
-    return replace(buf, values=np.concatenate((buf.values, pad, vals)),
+    return evolve(buf, values=np.concatenate((buf.values, pad, vals)),
                    t_s=np.concatenate((buf.t_s, np.full(gap, np.nan), t)))
 
 
 def _trim(buf: _Buf, first: int) -> _Buf:
     k = min(max(first - buf.first, 0), buf.values.shape[0])
-    return replace(buf, first=buf.first + k, values=buf.values[k:], t_s=buf.t_s[k:])
+    return evolve(buf, first=buf.first + k, values=buf.values[k:], t_s=buf.t_s[k:])
 
 
 @dataclass(frozen=True)
@@ -301,7 +302,7 @@ def _engine_cycle(state, knots, k):
     p_cyl = np.column_stack(cols)
     tdc = np.asarray(state.config.firing_tdc_deg)
     local = np.mod(theta[:, None] - CYCLE_DEG * k - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
-    owner = np.argmin(np.abs(local), axis=1)
+    owner = np.argmax((local >= -half) & (local < half), axis=1)
     return EngineCycle(k, theta, t, p_cyl[np.arange(theta.shape[0]), owner], owner + 1, p_cyl)
 
 
@@ -342,7 +343,7 @@ def _advance(state: CyclesState, final: bool):
                  + [CYCLE_DEG * (k - 1) - half])
     lo = oldest - 10.0 - state.phase_deg
     knots = {key: v for key, v in knots.items() if _bdc_deg(state, *key) >= oldest - 10.0}
-    state = replace(state, knots=knots, next_k=tuple(next_k), next_engine=k,
+    state = evolve(state, knots=knots, next_k=tuple(next_k), next_engine=k,
                     fine=_trim(state.fine, int(math.floor(lo / state.fine.step_deg))),
                     grid=_trim(state.grid, int(math.floor(lo / state.grid.step_deg))))
     return state, CyclesOut(tuple(ccs), tuple(ecs), tuple(skipped))
@@ -352,10 +353,11 @@ def _start(state: CyclesState, phase: float) -> CyclesState:
     cfg, n = state.config, state.n_cylinders
     origin = state.fine.first * state.fine.step_deg + phase
     half = 0.5 * CYCLE_DEG / n
-    next_k = tuple(math.ceil((origin - cfg.firing_tdc_deg[c] + 360.0) / CYCLE_DEG)
+    # the first cycles whose windows end after the first sample (reported if incomplete)
+    next_k = tuple(math.floor((origin - cfg.firing_tdc_deg[c] - 360.0) / CYCLE_DEG) + 1
                    for c in range(n))
-    next_engine = math.ceil((origin - cfg.firing_tdc_deg[0] + half) / CYCLE_DEG)
-    return replace(state, phase_deg=phase, origin_deg=origin, next_k=next_k,
+    next_engine = math.floor((origin - cfg.firing_tdc_deg[0] + half - CYCLE_DEG) / CYCLE_DEG) + 1
+    return evolve(state, phase_deg=phase, origin_deg=origin, next_k=next_k,
                    next_engine=next_engine)
 
 
@@ -380,7 +382,7 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
         fine = _put(fine, tr)
     for tr in pressure.grid:
         grid = _put(grid, tr)
-    state = replace(state, fine=fine, grid=grid)
+    state = evolve(state, fine=fine, grid=grid)
     if fine.values.shape[0] and fine.values.shape[1] != state.n_cylinders + 1:
         raise ValueError(f"pressure traces have {fine.values.shape[1]} channels, expected "
                          f"{state.n_cylinders} cylinders + manifold")

@@ -10,11 +10,12 @@ Stage contract: ``edges_step(state, block) -> (state, EdgeTimes)``, pure.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 
+from .state import evolve
 from ..acquire.blocks import CounterBlock, CounterKind
 
 
@@ -97,5 +98,5 @@ def edges_step(state: EdgeState, block: CounterBlock, trigger_channel: str = "re
         raise ValueError(f"counter train {ch!r}: unknown counter kind {block.kind!r}")
     last_raw[ch], last_abs[ch] = int(pr), int(pa)
     next_edge[ch] = expected + raw.shape[0]
-    new = replace(state, origin_raw=origin, last_raw=last_raw, last_abs=last_abs, next_edge=next_edge)
+    new = evolve(state, origin_raw=origin, last_raw=last_raw, last_abs=last_abs, next_edge=next_edge)
     return new, EdgeTimes(ch, block.first_edge, out, block.timebase_hz)

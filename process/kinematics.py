@@ -16,10 +16,11 @@ Stage contract: ``kinematics_step(state, revolutions) -> (state, [CrankGrid, ...
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .state import evolve
 from .calibration import EncoderCalibration
 from .interp import _lagrange4
 from .order_filter import (
@@ -118,7 +119,7 @@ def _filter_and_emit(state: KinematicsState, t, w_raw, a_raw, first, flush=False
     grid = None
     if n:
         grid = CrankGrid(state.segment, state.pending_first, state.step_deg, pend_t[:n], w, a, pend_w[:n], pend_a[:n])
-    state = replace(state, zp_omega=zp_w, zp_alpha=zp_a, pending_t=pend_t[n:], pending_raw_w=pend_w[n:],
+    state = evolve(state, zp_omega=zp_w, zp_alpha=zp_a, pending_t=pend_t[n:], pending_raw_w=pend_w[n:],
                     pending_raw_a=pend_a[n:], pending_first=state.pending_first + n)
     return state, grid
 
@@ -141,19 +142,19 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
         r = int(revs.index[i])
         if not revs.valid[i]:
             state = _end_segment(state, outputs)
-            state = replace(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
+            state = evolve(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
             continue
         theta = 360.0 * r + state.mark_deg
         t = revs.mark_ticks[i] / state.timebase_hz
         if r != state.last_rev + 1:  # start a new segment
             state = _end_segment(state, outputs)
             first_grid = int(math.ceil(theta[1] / step))
-            state = replace(state, segment=state.segment + 1, node_theta=theta, node_t=t, next_grid=first_grid,
+            state = evolve(state, segment=state.segment + 1, node_theta=theta, node_t=t, next_grid=first_grid,
                             tail_t=_empty(), tail_first=first_grid, pending_first=first_grid + 1,
                             pending_t=_empty(), pending_raw_w=_empty(), pending_raw_a=_empty(),
                             zp_omega=state.filter_proto, zp_alpha=state.filter_proto, last_rev=r)
         else:
-            state = replace(state, node_theta=np.concatenate((state.node_theta, theta)),
+            state = evolve(state, node_theta=np.concatenate((state.node_theta, theta)),
                             node_t=np.concatenate((state.node_t, t)), last_rev=r)
         nodes_th, nodes_t = state.node_theta, state.node_t
         last_grid = int(math.floor(nodes_th[-2] / step - 1e-9))  # strictly below the 2nd-last node
@@ -165,14 +166,14 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
         tail = np.concatenate((state.tail_t, tg))
         if tail.shape[0] >= 3:
             w_raw, a_raw = _differences(tail, step_rad)
-            state = replace(state, tail_t=tail[-2:], tail_first=state.tail_first + tail.shape[0] - 2)
+            state = evolve(state, tail_t=tail[-2:], tail_first=state.tail_first + tail.shape[0] - 2)
             state, grid = _filter_and_emit(state, tail[1:-1], w_raw, a_raw, 0)
             if grid is not None:
                 outputs.append(grid)
         else:
-            state = replace(state, tail_t=tail)
+            state = evolve(state, tail_t=tail)
         keep = max(int(np.searchsorted(nodes_th, g[-1])) - 2, 0)
-        state = replace(state, node_theta=nodes_th[keep:], node_t=nodes_t[keep:], next_grid=last_grid + 1)
+        state = evolve(state, node_theta=nodes_th[keep:], node_t=nodes_t[keep:], next_grid=last_grid + 1)
     return state, outputs
 
 
@@ -180,4 +181,4 @@ def kinematics_flush(state: KinematicsState) -> tuple[KinematicsState, list]:
     """End of record: finish the filters of the open segment."""
     outputs: list = []
     state = _end_segment(state, outputs)
-    return replace(state, segment=state.segment, zp_omega=None, zp_alpha=None), outputs
+    return evolve(state, segment=state.segment, zp_omega=None, zp_alpha=None), outputs

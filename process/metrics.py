@@ -17,14 +17,17 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
+import numba
 import numpy as np
 
+from ..conventions import PA_PER_BAR
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "pmax_refined",
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_reference", "pmax_refined",
            "imep_bar", "point_statistics"]
 
 
@@ -93,8 +96,131 @@ def imep_bar(theta_local_deg, p_bar, geometry: EngineGeometry, lo_deg=-360.0, hi
     return float(np.sum(0.5 * (p[1:] + p[:-1]) * dv) / geometry.swept_volume_m3)
 
 
+@functools.lru_cache(maxsize=16)
+def _volume_table(geometry: EngineGeometry, theta0_deg: float, step_deg: float, n: int) -> np.ndarray:
+    """Cylinder volume (m^3) on a local grid; every cycle shares the same grid."""
+    return geometry.cylinder_volume_m3(theta0_deg + step_deg * np.arange(n))
+
+
+@numba.njit(cache=True)
+def _poly_max(x, y, degree):
+    """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
+    nearest a stationary point (dense search, then Newton on the derivative)."""
+    m = degree + 1
+    a = np.zeros((m, m))
+    b = np.zeros(m)
+    for i in range(x.shape[0]):
+        pw = np.empty(m)
+        pw[0] = 1.0
+        for k in range(1, m):
+            pw[k] = pw[k - 1] * x[i]
+        for r in range(m):
+            b[r] += pw[r] * y[i]
+            for c in range(m):
+                a[r, c] += pw[r] * pw[c]
+    coef = np.linalg.solve(a, b)  # ascending powers
+    best_u, best_v = 0.0, -np.inf
+    for j in range(-1000, 1001):
+        u = j / 1000.0
+        v = 0.0
+        for k in range(m - 1, -1, -1):
+            v = v * u + coef[k]
+        if v > best_v:
+            best_u, best_v = u, v
+    u = best_u
+    for _ in range(8):  # Newton on p'(u) = 0
+        d1, d2 = 0.0, 0.0
+        for k in range(m - 1, 0, -1):
+            d1 = d1 * u + k * coef[k]
+        for k in range(m - 1, 1, -1):
+            d2 = d2 * u + k * (k - 1) * coef[k]
+        if d2 >= 0.0:
+            break
+        u_new = u - d1 / d2
+        if abs(u_new) > 1.0:
+            break
+        u = u_new
+    v = 0.0
+    for k in range(m - 1, -1, -1):
+        v = v * u + coef[k]
+    return v, u
+
+
+@numba.njit(cache=True)
+def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_width, degree,
+                          i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
+    """All per-cycle figures of one cylinder cycle on a uniform local grid.
+
+    ``out`` <- pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep, mfb10, mfb50, mfb90, heat_j.
+    """
+    n = p_bar.shape[0]
+    ia = int(np.ceil((search_lo - theta0) / step - 1e-6))
+    ib = int(np.ceil((search_hi - theta0) / step - 1e-6))
+    i = ia
+    for j in range(ia, ib):
+        if p_bar[j] > p_bar[i]:
+            i = j
+    h = max(1, int(np.round(half_width / step)))
+    lo, hi = max(i - h, 0), min(i + h + 1, n)
+    x = (theta0 + step * np.arange(lo, hi) - (theta0 + step * i)) / half_width
+    pmax, u = _poly_max(x, p_bar[lo:hi], degree)
+    out[0] = pmax
+    out[1] = theta0 + step * i + u * half_width
+    net = 0.0
+    for j in range(n - 1):
+        net += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+    gross = 0.0
+    for j in range(i_gross0, i_gross1 - 1):
+        gross += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+    out[2] = net / v_swept
+    out[3] = gross / v_swept
+    out[4] = (gross - net) / v_swept
+    m = i_hr1 - i_hr0
+    q = np.empty(m)
+    q[0] = 0.0
+    for j in range(1, m):
+        a, b = i_hr0 + j - 1, i_hr0 + j
+        pm = 0.5 * (p_bar[a] + p_bar[b]) * 1.0e5
+        vm = 0.5 * (vol[a] + vol[b])
+        q[j] = q[j - 1] + (n_poly * pm * (vol[b] - vol[a]) + vm * (p_bar[b] - p_bar[a]) * 1.0e5) / (n_poly - 1.0)
+    total = q[m - 1]
+    out[8] = total
+    fractions = (0.1, 0.5, 0.9)
+    for f in range(3):
+        out[5 + f] = np.nan
+        if not total > 0:
+            continue
+        target = fractions[f]
+        for j in range(1, m):
+            if q[j] / total >= target:
+                x0, x1 = q[j - 1] / total, q[j] / total
+                out[5 + f] = theta0 + step * (i_hr0 + j - 1) + (target - x0) / (x1 - x0) * step
+                break
+
+
 def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
-    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle`."""
+    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
+
+    The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
+    :func:`~crankpress.process.heat_release.apparent_heat_release_j` (the readable NumPy
+    references the tests compare against), computed in one pass.
+    """
+    cfg = config if config is not None else MetricsConfig()
+    th = cc.theta_local_deg
+    n = th.shape[0]
+    theta0, step = float(th[0]), float(th[-1] - th[0]) / (n - 1)
+    vol = _volume_table(geometry, theta0, step, n)
+    idx = lambda a: int(np.ceil((a - theta0) / step - 1e-6))  # noqa: E731 - first index >= angle
+    out = np.empty(9)
+    _cycle_metrics_kernel(theta0, step, np.ascontiguousarray(cc.p_bar, dtype=np.float64), vol,
+                          cfg.pmax_search_deg[0], cfg.pmax_search_deg[1], cfg.pmax_fit_half_width_deg,
+                          cfg.pmax_fit_degree, idx(-180.0), idx(180.0) + 1, idx(cfg.hr_window_deg[0]),
+                          idx(cfg.hr_window_deg[1]) + 1, cfg.polytropic_n, geometry.swept_volume_m3, out)
+    return CycleMetrics(cc.cycle, cc.cylinder, *(float(v) for v in out))
+
+
+def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
+    """Plain-NumPy version of :func:`cycle_metrics` (the reference of the tests)."""
     cfg = config if config is not None else MetricsConfig()
     th, p = cc.theta_local_deg, cc.p_bar
     pmax, theta_pmax = pmax_refined(th, p, cfg.pmax_search_deg, cfg.pmax_fit_half_width_deg,

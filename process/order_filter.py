@@ -17,11 +17,12 @@ how the input is split into blocks. Latency: up to ``segment + lookahead`` sampl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.signal
 
+from .state import evolve
 from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward
 
 #: Paper's filter: poles, stopband attenuation (dB), cut-off engine order.
@@ -95,7 +96,7 @@ def zero_phase_step(state: ZeroPhaseState, x: np.ndarray) -> tuple[ZeroPhaseStat
     out = np.empty(n_seg * seg)
     _backward_segments(state.sos, pending, state.zi_unit, seg, look, n_seg, out)
     pending = pending[n_seg * seg:].copy()
-    return replace(state, zi_forward=zi, pending=pending, emitted=state.emitted + out.shape[0]), out
+    return evolve(state, zi_forward=zi, pending=pending, emitted=state.emitted + out.shape[0]), out
 
 
 def zero_phase_flush(state: ZeroPhaseState) -> tuple[ZeroPhaseState, np.ndarray]:
@@ -105,4 +106,4 @@ def zero_phase_flush(state: ZeroPhaseState) -> tuple[ZeroPhaseState, np.ndarray]
         return state, np.zeros(0)
     y = np.empty(n)
     _sosfilt_backward(state.sos, state.pending, state.zi_unit, 0, n, y)
-    return replace(state, pending=np.zeros(0), emitted=state.emitted + n), y
+    return evolve(state, pending=np.zeros(0), emitted=state.emitted + n), y

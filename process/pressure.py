@@ -38,12 +38,13 @@ same arithmetic, so the output does not depend on how the input was split (bit-e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 import scipy.signal
 
+from .state import evolve
 from ..acquire.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .interp import _lagrange4
@@ -230,7 +231,7 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
             col = tuple(block.channel_index(name) for name in cfg.channels)
         except KeyError as exc:
             raise PressureInputError(f"analogue block at sample {block.first_sample}: {exc.args[0]}") from None
-        state = replace(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
+        state = evolve(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
                         samples=np.zeros((0, len(col))), samples_first=block.first_sample,
                         next_sample=block.first_sample)
     if block.first_sample != state.next_sample:
@@ -242,7 +243,7 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
                                  f"{block.sample_rate_hz} Hz at sample {block.first_sample}")
     vals = np.column_stack([block.values(block.channels[i].name) for i in state.col]) \
         if len(block) else np.zeros((0, len(state.col)))
-    return replace(state, samples=np.concatenate((state.samples, vals)),
+    return evolve(state, samples=np.concatenate((state.samples, vals)),
                    next_sample=block.first_sample + len(block))
 
 
@@ -258,7 +259,7 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
         theta = np.concatenate((theta, 360.0 * r + state.mark_deg))
         t = np.concatenate((t, revs.mark_ticks[i] / state.timebase_hz))
         last = r
-    return replace(state, node_theta=theta, node_t=t, last_rev=last)
+    return evolve(state, node_theta=theta, node_t=t, last_rev=last)
 
 
 def _produce_fine(state: PressureState):
@@ -294,7 +295,7 @@ def _produce_fine(state: PressureState):
     # trim: nodes well behind, samples before the last stencil
     keep_s = max(int(math.floor(u[-1])) - 2 - first, 0)
     keep_n = max(int(np.searchsorted(th, q[-1] - 3.0)) - 2, 0)
-    state = replace(state, next_fine=j0 + m, samples=state.samples[keep_s:],
+    state = evolve(state, next_fine=j0 + m, samples=state.samples[keep_s:],
                     samples_first=first + keep_s, node_theta=th[keep_n:], node_t=tn[keep_n:])
     return state, trace
 
@@ -321,8 +322,8 @@ def _produce_grid(state: PressureState, fine: AngleTrace):
         trace = AngleTrace(m0, cfg.grid_step_deg, t, out, cfg.channels)
         keep = (m1 + 1) * ratio - half - first
         buf, bt, first = buf[keep:], bt[keep:], first + keep
-        state = replace(state, next_grid=m1 + 1)
-    return replace(state, fine_buf=buf, fine_t=bt, fine_first=first), trace
+        state = evolve(state, next_grid=m1 + 1)
+    return evolve(state, fine_buf=buf, fine_t=bt, fine_first=first), trace
 
 
 def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOut]:

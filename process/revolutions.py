@@ -10,10 +10,11 @@ the :class:`~crankpress.process.edges.EdgeTimes` of both trains in any interleav
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .state import evolve
 from .edges import EdgeTimes
 
 #: An interval further than this factor from the mean of its two neighbours is a glitch
@@ -107,5 +108,5 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
         n_marks=np.array([r[3] for r in rows], dtype=np.int64),
         reasons=tuple((int(index[i]), r[4]) for i, r in enumerate(rows) if r[4]),
     )
-    new = replace(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n)
+    new = evolve(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n)
     return new, out

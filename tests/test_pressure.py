@@ -12,6 +12,7 @@ from crankpress.acquire.blocks import (AnalogBlock, AnalogChannel, CounterBlock,
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.edges import EdgeState, edges_step
+from crankpress.process.metrics import pmax_refined
 from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate,
                                          _interp_samples, grid_fir, pressure_init,
                                          pressure_step)
@@ -164,18 +165,25 @@ def test_grid_matches_truth_up_to_offset(seed):
 
 
 def test_fir_changes_pmax_little():
-    """The 1 deg grid (0.4 cycle/deg FIR) keeps Pmax within 0.3 % of the fine grid."""
+    """The 1 deg grid (0.4 cycle/deg FIR) keeps Pmax and its angle (refined) close to the fine grid's."""
     blocks, _ = recording(0)
     fine, grid = run_pressure(blocks, calibration())
     _, thf, pf, _ = _concat(fine)
     _, thg, pg, _ = _concat(grid)
+    ratios, shifts = [], []
     for c in range(3):
         for lo in np.arange(thg[0] + 360, thg[-1] - 720, 720.0):
             sf = (thf >= lo) & (thf < lo + 720)
             peak = thf[sf][np.argmax(pf[sf, c])]
-            sg = np.abs(thg - peak) < 10.0
-            sf = np.abs(thf - peak) < 10.0
-            assert abs(pg[sg, c].max() / pf[sf, c].max() - 1) < 0.003
+            sg = np.abs(thg - peak) < 30.0
+            sf = np.abs(thf - peak) < 30.0
+            pm_f, th_f = pmax_refined(thf[sf], pf[sf, c], (peak - 20, peak + 20))
+            pm_g, th_g = pmax_refined(thg[sg], pg[sg, c], (peak - 20, peak + 20))
+            ratios.append(pm_g / pm_f - 1)
+            shifts.append(th_g - th_f)
+    # measured (seed 0): |dPmax| < 0.1 %, |dtheta| < 0.1 deg
+    print("FIR effect", np.max(np.abs(ratios)), np.max(np.abs(shifts)))
+    assert np.max(np.abs(ratios)) < 0.002 and np.max(np.abs(shifts)) < 0.15
 
 
 # ---- stream contract ---------------------------------------------------------------------

@@ -1,0 +1,155 @@
+"""Benchmark of the model stage (a script, not a test).
+
+Measures, on one core, for 24 hidden neurons, two inputs, delays 6/6:
+
+* RAGD training time per sample (numba kernel) vs a plain NumPy implementation of the
+  same per-sample step (forward, RTRL total derivatives, switch, normalised update);
+* closed-loop prediction throughput (numba kernel) vs a plain NumPy step loop.
+
+Run: ``.venv/bin/python bench/bench_model.py``. Targets: <= 2 us/sample training,
+>= 5 M samples/s prediction. ``--accuracy`` also runs the acceptance case (simulated
+test bed, 1000 rpm 10 Nm, synthesised acceleration; train cycles 0-9, validation
+200-239, test 250-398) and prints RAGD beside the baselines.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from crankpress.model import _kernels as K
+from crankpress.model.narx import NarxConfig, init_weights, initial_state, predict_scaled
+
+
+def numpy_ragd_step(W, V, x, DV, DW, d_t, hyp, l_out, fb):
+    """One RAGD step in plain NumPy (same maths as the kernel, W layout (m, n))."""
+    h = 1.0 / (1.0 + np.exp(-(W @ x)))
+    y = V[0] + V[1:] @ h
+    a = V[1:] * h * (1.0 - h)
+    c = a @ W[:, fb:fb + l_out]
+    gv = np.concatenate([[1.0], h])
+    gw = np.outer(a, x)
+    tv = gv + np.tensordot(c, DV, 1)
+    tw = gw + np.tensordot(c, DW, 1)
+    DV[1:], DW[1:] = DV[:-1].copy(), DW[:-1].copy()
+    DV[0], DW[0] = tv, tw
+    e = d_t - y
+    alpha_v, alpha_w, mu_v, mu_w, eps = hyp[:5]
+    gV = tv if gv @ tv >= eps * (gv @ gv) else gv
+    gW = tw if np.sum(gw * tw) >= eps * np.sum(gw * gw) else gw
+    V += alpha_v * e / max(mu_v * (gV @ gV), 1.0) * gV
+    W += alpha_w * e / max(mu_w * np.sum(gW * gW), 1.0) * gW
+    return y
+
+
+def numpy_predict_step(W, V, x):
+    """One closed-loop forward step in plain NumPy."""
+    h = 1.0 / (1.0 + np.exp(-(W @ x)))
+    return V[0] + V[1:] @ h
+
+
+def main():
+    cfg = NarxConfig(n_inputs=2, input_delay=6, output_delay=6, n_hidden=24,
+                     input_names=("alpha_rad_s2", "omega_rad_s"))
+    m, n, l_out, fb = cfg.n_hidden, cfg.n_regressors, cfg.output_delay, cfg.feedback_index
+    W, V = init_weights(cfg, 0)
+    rng = np.random.default_rng(0)
+    T = 72_000
+    us = rng.standard_normal((T, 2))
+    ds = np.sin(np.arange(T) * 2 * np.pi / 240.0)
+    hyp = np.array([0.9, 0.9, 10.0, 10.0, 0.01, 0.0, 1e3])
+
+    # --- training, numba
+    WT = np.ascontiguousarray(W.T)
+    Vn = V.copy()
+    x = initial_state(cfg).regressor
+    DV, DW = np.zeros((l_out + 1, m + 1)), np.zeros((l_out + 1, n, m))
+    pos = np.zeros(1, np.int64)
+    args = lambda: (np.zeros_like(WT), np.zeros_like(Vn), np.zeros(K.N_STATS))
+    K._ragd_presentation(WT, Vn, us[:100], ds[:100], x, DV, DW, pos, hyp, False, *args())
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        K._ragd_presentation(WT, Vn, us, ds, x, DV, DW, pos, hyp, False, *args())
+        best = min(best, time.perf_counter() - t0)
+    train_numba_us = best / T * 1e6
+
+    # --- training, numpy
+    Wp, Vp = W.copy(), V.copy()
+    xp = initial_state(cfg).regressor
+    DVp, DWp = np.zeros((l_out, m + 1)), np.zeros((l_out, m, n))
+    Tn = 3000
+    t0 = time.perf_counter()
+    for t in range(Tn):
+        xp[2:8], xp[9:15] = xp[1:7].copy(), xp[8:14].copy()
+        xp[1], xp[8] = us[t]
+        y = numpy_ragd_step(Wp, Vp, xp, DVp, DWp, ds[t], hyp, l_out, fb)
+        xp[fb + 1:] = xp[fb:-1].copy()
+        xp[fb] = y
+    train_numpy_us = (time.perf_counter() - t0) / Tn * 1e6
+
+    # --- prediction, numba
+    Tp = 2_000_000
+    up = rng.standard_normal((Tp, 2))
+    predict_scaled(W, V, cfg, up[:100])
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        predict_scaled(W, V, cfg, up)
+        best = min(best, time.perf_counter() - t0)
+    pred_numba_ms = Tp / best / 1e6
+
+    # --- prediction, numpy
+    xp = initial_state(cfg).regressor
+    Tn = 20_000
+    t0 = time.perf_counter()
+    for t in range(Tn):
+        xp[2:8], xp[9:15] = xp[1:7].copy(), xp[8:14].copy()
+        xp[1], xp[8] = up[t]
+        y = numpy_predict_step(W, V, xp)
+        xp[fb + 1:] = xp[fb:-1].copy()
+        xp[fb] = y
+    pred_numpy_ms = Tn / (time.perf_counter() - t0) / 1e6
+
+    print(f"network: {m} hidden, 2 inputs, delays {cfg.input_delay}/{l_out}, n = {n}")
+    print(f"RAGD training   numba {train_numba_us:8.3f} us/sample   numpy {train_numpy_us:8.2f}"
+          f" us/sample   speed-up x{train_numpy_us / train_numba_us:6.1f}   (target <= 2 us)")
+    print(f"closed loop     numba {pred_numba_ms:8.3f} M samples/s  numpy {pred_numpy_ms:8.4f}"
+          f" M samples/s  speed-up x{pred_numba_ms / pred_numpy_ms:6.1f}   (target >= 5 M/s)")
+
+
+def accuracy(cycles: int = 400, seed: int = 0, n_epochs: int = 500):
+    """Acceptance case: RAGD vs baselines on unseen cycles (synthesised acceleration)."""
+    from crankpress.model.baselines import AverageCycle, PhysicalInverse, train_teacher_forced
+    from crankpress.model.evaluate import cycle_metrics, format_table, summarise
+    from crankpress.model.narx import predict_closed_loop
+    from crankpress.model.ragd import RagdConfig, train_ragd
+    from crankpress.model.synth import sim_dataset
+
+    ds = sim_dataset(1000.0, 10.0, cycles=cycles, seed=seed)
+    u, d, th0 = ds["alpha_synth_rad_s2"][..., None], ds["d_bar"], ds["theta0_deg"]
+    tr, va, te = slice(0, 10), slice(200, 240), slice(250, d.shape[0])
+    cfg = RagdConfig(n_epochs=n_epochs, theta0_deg=th0)
+    t0 = time.perf_counter()
+    ragd = train_ragd(u[tr], d[tr], u[va], d[va], cfg)
+    t_ragd = time.perf_counter() - t0
+    tf = train_teacher_forced(u[tr], d[tr], u[va], d[va], cfg)
+    preds = {
+        f"RAGD (epoch {ragd.best_epoch})": predict_closed_loop(ragd.model, u[te]),
+        f"teacher forced (epoch {tf.best_epoch})": predict_closed_loop(tf.model, u[te]),
+        "physical inverse": PhysicalInverse(theta0_deg=th0).fit(u[tr], d[tr]).predict(u[te]),
+        "average cycle": AverageCycle().fit(u[tr], d[tr]).predict(u[te]),
+    }
+    sums = {k: summarise(cycle_metrics(p, d[te], th0)) for k, p in preds.items()}
+    print(f"RAGD: {n_epochs} epochs in {t_ragd:.1f} s; test cycles {d[te].shape[0]}, "
+          f"COV of Pmax {next(iter(sums.values()))['pmax_cov_pct']:.2f} %")
+    print(format_table(sums, "markdown"))
+
+
+if __name__ == "__main__":
+    import sys
+
+    main()
+    if "--accuracy" in sys.argv:
+        accuracy()

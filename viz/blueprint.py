@@ -1,0 +1,153 @@
+"""The default Rerun layout and the look of every series: pure functions, nothing logged here.
+
+:func:`build_blueprint` returns the layout; :func:`series_style` says how the series at
+an entity path is drawn (name, colour, lines or points). Both depend only on their
+arguments, so they are tested without a viewer.
+"""
+
+from __future__ import annotations
+
+import re
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from . import paths as P
+
+#: Cylinder colours (RGB), cylinder k uses ``CYLINDER_COLORS[(k - 1) % 6]``.
+CYLINDER_COLORS = ((228, 26, 28), (77, 175, 74), (55, 126, 184), (152, 78, 163), (255, 127, 0), (166, 86, 40))
+MERGED_COLOR = (240, 240, 240)
+TARGET_COLOR = (200, 200, 200)
+PREDICTED_COLOR = (255, 150, 30)
+TRAIN_COLOR = (55, 126, 184)
+VAL_COLOR = (255, 127, 0)
+BEST_COLOR = (255, 255, 0)
+
+_CYL = re.compile(r"cyl(\d+)")
+
+
+def _cylinder_color(path: str):
+    m = _CYL.search(path)
+    return CYLINDER_COLORS[(int(m.group(1)) - 1) % len(CYLINDER_COLORS)] if m else None
+
+
+def series_style(path: str):
+    """How the scalar series at ``path`` is drawn, or ``None`` for Rerun's default.
+
+    Per-cycle values (``/cycles/...``, ``/model/error/...``, the best epoch) are points;
+    traces are lines. Returns a ``rr.SeriesLines`` or ``rr.SeriesPoints`` archetype.
+    """
+    leaf = path.rsplit("/", 1)[-1]
+    if path == P.TRAINING_BEST:
+        return rr.SeriesPoints(names="best epoch", colors=BEST_COLOR, markers="diamond", marker_sizes=6.0)
+    if path.startswith(P.TRAINING + "/"):
+        color = TRAIN_COLOR if leaf.startswith("train") else VAL_COLOR
+        return rr.SeriesLines(names=leaf.replace("_", " "), colors=color, widths=1.5)
+    if path.startswith((P.CYCLES + "/", P.MODEL_CYCLES + "/", P.TRUTH_CYCLES + "/")):
+        m = _CYL.search(path)
+        name = f"cyl {m.group(1)}" if m else leaf
+        return rr.SeriesPoints(names=name, colors=_cylinder_color(path), markers="circle", marker_sizes=2.0)
+    if path.startswith(P.MODEL_ERROR + "/"):
+        return rr.SeriesPoints(names=leaf.replace("_", " "), colors=PREDICTED_COLOR, markers="circle",
+                               marker_sizes=2.0)
+    if path == P.MODEL_TARGET:
+        return rr.SeriesLines(names="target", colors=TARGET_COLOR, widths=1.5)
+    if path == P.MODEL_PREDICTED:
+        return rr.SeriesLines(names="reconstructed", colors=PREDICTED_COLOR, widths=1.5)
+    if path == P.PRESSURE_MERGED:
+        return rr.SeriesLines(names="merged", colors=MERGED_COLOR, widths=1.0)
+    color = _cylinder_color(leaf)
+    if color is not None:
+        return rr.SeriesLines(names=leaf.replace("_", " "), colors=color, widths=1.0)
+    if leaf.endswith("_raw_rad_s") or leaf.endswith("_raw_rad_s2"):
+        return rr.SeriesLines(names=leaf.replace("_", " "), colors=(120, 120, 120), widths=1.0)
+    return None
+
+
+def _window(timeline: str, deg: int):
+    """Show the last ``deg`` of ``timeline`` before the cursor (one engine cycle by default)."""
+    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.cursor_relative(seq=-deg),
+                                end=rrb.TimeRangeBoundary.cursor_relative())
+
+
+def _engine_tab(window_deg: int, model: bool, provenance) -> rrb.Container:
+    angle = _window(P.CRANK_ANGLE, window_deg)
+    kin = rrb.Vertical(
+        rrb.TimeSeriesView(name="Crank speed, rad/s", origin=P.KINEMATICS,
+                           contents=[P.KIN_OMEGA, P.KIN_OMEGA_RAW], time_ranges=angle),
+        rrb.TimeSeriesView(name="Crank acceleration, rad/s²", origin=P.KINEMATICS,
+                           contents=[P.KIN_ALPHA, P.KIN_ALPHA_RAW], time_ranges=angle),
+    )
+    pressure = [rrb.TimeSeriesView(name="Cylinder pressures, bar", origin=P.PRESSURE, time_ranges=angle)]
+    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES, contents="$origin/*/pmax_bar")]
+    if model:
+        pressure.append(rrb.TimeSeriesView(name="Target vs reconstructed, bar", origin=P.MODEL,
+                                           contents=[P.MODEL_TARGET, P.MODEL_PREDICTED], time_ranges=angle))
+        per_cycle += [
+            rrb.TimeSeriesView(name="Pmax error per cycle, %", origin=P.MODEL_ERROR,
+                               contents=P.MODEL_ERROR_PMAX),
+            rrb.TimeSeriesView(name="Angle-of-Pmax error per cycle, deg", origin=P.MODEL_ERROR,
+                               contents=P.MODEL_ERROR_ANGLE),
+        ]
+    return rrb.Horizontal(
+        kin,
+        rrb.Vertical(*pressure),
+        rrb.Vertical(*per_cycle, provenance, row_shares=[2] * len(per_cycle) + [1]),
+        column_shares=[1, 1.2, 1], name="Engine",
+    )
+
+
+def build_blueprint(*, model: bool = True, training: bool = True, raw: bool = True,
+                    window_deg: int = 720, timeline: str = P.CRANK_ANGLE) -> rrb.Blueprint:
+    """The default crankpress layout.
+
+    Parameters
+    ----------
+    model : bool
+        Show target against reconstructed pressure and the per-cycle model errors.
+    training : bool
+        Add a "Training" tab: per-epoch train and validation error, the chosen epoch
+        marked (the ``epoch`` timeline).
+    raw : bool
+        Add a "Raw" tab: encoder periods, ADC channels, set points and events.
+    window_deg : int
+        Crank-angle traces show this many degrees before the time cursor (720 = one cycle).
+    timeline : str
+        Timeline selected when the viewer opens (``crank_angle``, ``epoch`` for a training run).
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+        Tabs "Engine" (kinematics, per-cylinder and merged pressure, model, per-cycle
+        Pmax and errors, the provenance text), then "Training" and "Raw" if asked.
+
+    Examples
+    --------
+    >>> bp = build_blueprint(training=False)
+    """
+    provenance = rrb.TextDocumentView(name="Test point and provenance", origin=P.PROVENANCE)
+    tabs = [_engine_tab(int(window_deg), model, provenance)]
+    if training:
+        tabs.append(rrb.Horizontal(
+            rrb.TimeSeriesView(name="Training curves (epoch timeline)", origin=P.TRAINING),
+            rrb.TextDocumentView(name="Test point and provenance", origin=P.PROVENANCE),
+            column_shares=[3, 1], name="Training",
+        ))
+    if raw:
+        angle = _window(P.CRANK_ANGLE, int(window_deg))
+        tabs.append(rrb.Vertical(
+            rrb.TimeSeriesView(name="Encoder periods, ticks", origin=P.RAW_ENCODER, time_ranges=angle),
+            rrb.TimeSeriesView(name="ADC channels (time timeline)", origin=P.RAW_ADC),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Set points", origin=P.SETPOINT),
+                rrb.TextLogView(name="Events", origin=P.EVENTS),
+            ),
+            name="Raw",
+        ))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=0),
+        rrb.TimePanel(timeline=timeline, play_state="following"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        collapse_panels=False,
+    )

@@ -1,0 +1,323 @@
+"""Log typed blocks (raw, truth, derived) to Rerun in bulk: one ``send_columns`` per series.
+
+:class:`BlockLogger` is a listener ``f(block)`` for the recorder, the live pipeline and
+playback. Each block becomes a few ``send_columns`` calls (one per series, every sample
+of the block at once); per-cycle values are buffered and sent a few cycles at a time.
+Entity paths and timelines are in :mod:`crankpress.viz.paths` and docs/viewer.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+
+from ..acquire import blocks as B
+from . import paths as P
+from .blueprint import series_style
+
+#: Angle advanced by one edge of each encoder train, deg.
+DEG_PER_EDGE = {"deg": 1.0, "rev": 360.0}
+
+
+def whole_degrees(theta_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Crank angles as the ``crank_angle`` timeline's whole degrees.
+
+    Returns ``(seq, keep)``: ``seq`` int64 of the samples kept, ``keep`` a boolean mask
+    of them, or ``None`` when every sample is on a whole degree (the normal 1-deg grid).
+    Samples between whole degrees are not logged on this timeline (1 deg resolution).
+    """
+    theta = np.asarray(theta_deg, dtype=np.float64)
+    seq = np.rint(theta)
+    on_grid = np.abs(theta - seq) < 1e-6
+    if on_grid.all():
+        return seq.astype(np.int64), None
+    return seq[on_grid].astype(np.int64), on_grid
+
+
+def send_scalars(rec: rr.RecordingStream, path: str, values, *, time_s=None, crank_angle=None,
+                 cycle=None, epoch=None) -> None:
+    """One ``send_columns`` of the scalars ``values`` (n,) at ``path`` on the given timelines.
+
+    ``time_s`` float seconds (duration timeline ``time``); ``crank_angle`` whole degrees;
+    ``cycle`` / ``epoch`` integers; each (n,) or omitted.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    indexes = []
+    if time_s is not None:
+        indexes.append(rr.TimeColumn(P.TIME, duration=np.asarray(time_s, dtype=np.float64)))
+    for name, seq in ((P.CRANK_ANGLE, crank_angle), (P.CYCLE, cycle), (P.EPOCH, epoch)):
+        if seq is not None:
+            indexes.append(rr.TimeColumn(name, sequence=np.asarray(seq, dtype=np.int64)))
+    rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+
+
+class Styler:
+    """Logs each path's :func:`~crankpress.viz.blueprint.series_style` once (static)."""
+
+    def __init__(self, rec: rr.RecordingStream):
+        self.rec = rec
+        self.done: set[str] = set()
+
+    def __call__(self, path: str) -> None:
+        if path in self.done:
+            return
+        self.done.add(path)
+        style = series_style(path)
+        if style is not None:
+            self.rec.log(path, style, static=True)
+
+
+class _Pending:
+    """Series buffered per path (values and timelines as lists of arrays), sent by :meth:`flush`."""
+
+    def __init__(self):
+        self.series: dict[str, tuple[list, dict]] = {}
+
+    def add(self, path: str, values, indexes: dict) -> None:
+        vals, idx = self.series.setdefault(path, ([], {k: [] for k, v in indexes.items() if v is not None}))
+        vals.append(np.asarray(values, dtype=np.float64))
+        for name, column in idx.items():
+            column.append(np.asarray(indexes[name]))
+
+    def flush(self, rec, style) -> None:
+        series, self.series = self.series, {}
+        for path, (vals, idx) in series.items():
+            style(path)
+            send_scalars(rec, path, np.concatenate(vals), **{k: np.concatenate(v) for k, v in idx.items()})
+
+
+class _Counter:
+    """Unwrapping state of one encoder train."""
+
+    __slots__ = ("next_edge", "last_raw", "abs_ticks", "t0_s", "abs0")
+
+    def __init__(self):
+        self.next_edge = None
+
+
+class BlockLogger:
+    """A listener that logs every block it is fed to ``rec``.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        An explicit stream (never the global one).
+    include_truth : bool
+        Also log the simulator's ``/truth/...`` blocks (for evaluation; off by default).
+    adc_stride : int
+        Log every ``adc_stride``-th ADC row (1 = every sample, as acquired).
+    trigger_angle_deg : float
+        Convention-frame angle of the start trigger (recording metadata
+        ``trigger_angle_deg``), for the raw encoder's ``crank_angle``.
+    batch_s : float
+        Series are buffered and sent together once blocks span this many seconds of
+        acquisition (and on :meth:`flush`): fewer, larger ``send_columns`` calls.
+        0 sends every block at once.
+
+    Examples
+    --------
+    >>> rec = rr.RecordingStream("crankpress")            # doctest: +SKIP
+    >>> log = BlockLogger(rec)
+    >>> for block in blocks: log(block)
+    >>> log.flush()
+    """
+
+    def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,
+                 trigger_angle_deg: float = 0.0, batch_s: float = 0.5):
+        if adc_stride < 1:
+            raise ValueError(f"adc_stride must be >= 1, got {adc_stride}")
+        self.rec = rec
+        self.include_truth = include_truth
+        self.adc_stride = int(adc_stride)
+        self.trigger_angle_deg = float(trigger_angle_deg)
+        self.batch_s = float(batch_s)
+        self.style = Styler(rec)
+        self._pending = _Pending()
+        self._flushed_at_s = None
+        self._counters: dict[str, _Counter] = {}
+        self._handlers = {
+            B.CounterBlock: self._counter, B.AnalogBlock: self._analog, B.Setpoint: self._setpoint,
+            B.Marker: self._marker, B.Kinematics: self._kinematics, B.CylinderPressure: self._pressure,
+            B.MergedPressure: self._merged, B.CycleMetrics: self._cycle_metrics,
+        }
+        if include_truth:
+            self._handlers.update({B.TruthKinematics: self._truth_kinematics,
+                                   B.TruthPressure: self._truth_pressure, B.TruthCycle: self._truth_cycle})
+
+    def __call__(self, block) -> None:
+        """Log one block (blocks of other types are ignored)."""
+        handler = self._handlers.get(type(block))
+        if handler is None:
+            return
+        handler(block)
+        if self._flushed_at_s is None:
+            self._flushed_at_s = block.time_s
+        if block.time_s - self._flushed_at_s >= self.batch_s:
+            self.flush()
+            self._flushed_at_s = block.time_s
+
+    def flush(self) -> None:
+        """Send everything buffered."""
+        self._pending.flush(self.rec, self.style)
+
+    def _send(self, path: str, values, **indexes) -> None:
+        self._pending.add(path, values, indexes)
+
+    # -- raw -----------------------------------------------------------------------
+    def _counter(self, b: B.CounterBlock) -> None:
+        n = len(b)
+        if n == 0:
+            return
+        st = self._counters.setdefault(b.channel, _Counter())
+        raw = b.ticks.astype(np.int64)
+        if b.kind == B.CounterKind.PERIOD:
+            periods = raw
+            fresh = st.next_edge != b.first_edge
+            if fresh:
+                st.abs_ticks, st.abs0, st.t0_s = 0, 0, b.time_s
+            edge_ticks = st.abs_ticks + np.cumsum(periods)
+            st.abs_ticks = int(edge_ticks[-1])
+            edge_index = b.first_edge + np.arange(n)
+        else:
+            modulus = np.int64(1) << np.int64(b.bits)
+            if st.next_edge == b.first_edge:
+                periods = np.diff(raw, prepend=st.last_raw) % modulus
+                edge_ticks = st.abs_ticks + np.cumsum(periods)
+                edge_index = b.first_edge + np.arange(n)
+            else:  # first block of the train, or after lost data: a new time reference
+                periods = np.diff(raw) % modulus
+                st.abs0, st.t0_s = 0, b.time_s
+                edge_ticks = np.cumsum(periods)
+                edge_index = b.first_edge + 1 + np.arange(n - 1)
+            st.last_raw = int(raw[-1])
+            st.abs_ticks = int(edge_ticks[-1]) if len(edge_ticks) else 0
+        st.next_edge = b.first_edge + n
+        if len(periods) == 0:
+            return
+        t_s = st.t0_s + (edge_ticks - st.abs0) / b.timebase_hz
+        deg = DEG_PER_EDGE.get(b.channel)
+        angle = None
+        if deg is not None:
+            angle, keep = whole_degrees(self.trigger_angle_deg + edge_index * deg)
+            if keep is not None:  # pragma: no cover - whole-degree trains only
+                periods, t_s = periods[keep], t_s[keep]
+        self._send(P.raw_encoder_period(b.channel), periods, time_s=t_s, crank_angle=angle)
+
+    def _analog(self, b: B.AnalogBlock) -> None:
+        rows = np.arange(0, len(b), self.adc_stride)
+        if len(rows) == 0:
+            return
+        t_s = (b.first_sample + rows) / b.sample_rate_hz
+        codes = b.codes if self.adc_stride == 1 else b.codes[rows]
+        for i, ch in enumerate(b.channels):
+            volts = codes[:, i].astype(np.float64) * ch.volts_per_code + ch.volts_offset
+            self._send(P.raw_adc(ch.name, ch.unit), volts * ch.unit_per_volt + ch.unit_offset, time_s=t_s)
+
+    def _setpoint(self, b: B.Setpoint) -> None:
+        for field in ("speed_rpm", "load_nm"):
+            self._send(f"{P.SETPOINT}/{field}", [getattr(b, field)], time_s=[b.time_s])
+
+    def _marker(self, b: B.Marker) -> None:
+        text = f"{b.kind}: {b.detail}" + (f" ({b.topic})" if b.topic else "")
+        self.flush()  # keep the order of what is shown
+        self.rec.set_time(P.TIME, duration=float(b.time_s))
+        self.rec.log(P.EVENTS, rr.TextLog(text, level="WARN"))
+        self.rec.reset_time()
+
+    # -- derived -------------------------------------------------------------------
+    def _kinematics(self, b: B.Kinematics) -> None:
+        n = len(b)
+        if n == 0:
+            return
+        angle, keep = whole_degrees((b.first_index + np.arange(n)) * b.step_deg + b.frame_offset_deg)
+        pick = (lambda x: x) if keep is None else (lambda x: np.asarray(x)[keep])
+        t_s = pick(b.t_s)
+        for path, values in ((P.KIN_OMEGA, b.omega_rad_s), (P.KIN_ALPHA, b.alpha_rad_s2),
+                             (P.KIN_OMEGA_RAW, b.omega_raw_rad_s), (P.KIN_ALPHA_RAW, b.alpha_raw_rad_s2)):
+            self._send(path, pick(values), time_s=t_s, crank_angle=angle)
+
+    def _grid(self, theta0_deg: float, step_deg: float, n: int):
+        return whole_degrees(theta0_deg + np.arange(n) * step_deg)
+
+    def _pressure(self, b: B.CylinderPressure) -> None:
+        p = np.asarray(b.pressure_bar)
+        angle, keep = self._grid(b.theta0_deg, b.step_deg, p.shape[0])
+        if keep is not None:
+            p = p[keep]
+        cycle = np.full(len(angle), b.cycle, dtype=np.int64)
+        for c in range(p.shape[1]):
+            self._send(P.cylinder_pressure(c + 1), p[:, c], crank_angle=angle, cycle=cycle)
+
+    def _merged(self, b: B.MergedPressure) -> None:
+        p = np.asarray(b.pressure_bar)
+        angle, keep = self._grid(b.theta0_deg, b.step_deg, p.shape[0])
+        if keep is not None:
+            p = p[keep]
+        self._send(P.PRESSURE_MERGED, p, crank_angle=angle, cycle=np.full(len(angle), b.cycle, dtype=np.int64))
+
+    def _cycle_metrics(self, b: B.CycleMetrics) -> None:
+        root = P.CYCLES if b.source == "measured" else f"{P.MODEL_CYCLES}/{b.source}"
+        angle = int(np.rint(b.firing_tdc_deg))
+        for field in P.CYCLE_FIELDS:
+            self._send(P.cycle_metric(b.cylinder, field, root), [getattr(b, field)], time_s=[b.time_s],
+                       crank_angle=[angle], cycle=[b.cycle])
+
+    # -- simulator truth (opt-in) --------------------------------------------------
+    def _truth_kinematics(self, b: B.TruthKinematics) -> None:
+        angle, keep = self._grid(b.theta0_deg, b.step_deg, len(b))
+        pick = (lambda x: x) if keep is None else (lambda x: np.asarray(x)[keep])
+        for path, values in ((P.TRUTH_OMEGA, b.omega_rad_s), (P.TRUTH_ALPHA, b.alpha_rad_s2)):
+            self._send(path, pick(values), time_s=pick(b.t_s), crank_angle=angle)
+
+    def _truth_pressure(self, b: B.TruthPressure) -> None:
+        p = np.asarray(b.pressure_bar, dtype=np.float64)
+        angle, keep = self._grid(b.theta0_deg, b.step_deg, p.shape[0])
+        if keep is not None:
+            p = p[keep]
+        for c in range(p.shape[1]):
+            self._send(f"{P.TRUTH_PRESSURE}/cyl{c + 1}_bar", p[:, c], crank_angle=angle)
+
+    def _truth_cycle(self, b: B.TruthCycle) -> None:
+        angle = int(np.rint(b.firing_tdc_deg))
+        for field in ("pmax_bar", "theta_pmax_deg", "imep_net_bar"):
+            self._send(P.cycle_metric(b.cylinder, field, P.TRUTH_CYCLES), [getattr(b, field)],
+                       time_s=[b.time_s], crank_angle=[angle], cycle=[b.cycle])
+
+
+def provenance_markdown(metadata: dict | None = None, *, source: str | None = None, extra: dict | None = None) -> str:
+    """The text panel: test point and where the data came from (pure).
+
+    Parameters
+    ----------
+    metadata : dict
+        Recording metadata sections (``test_point``, ``source``, ``seed``, ``engine``, ...).
+    source : str, optional
+        The recording file the view was made from.
+    extra : dict, optional
+        More provenance lines, e.g. ``{"encoder calibration": "encoder.json", "model": "narx.npz"}``.
+    """
+    metadata = metadata or {}
+    lines = ["## Test point", ""]
+    tp = metadata.get("test_point") or {}
+    lines += [f"- **{k}**: {v}" for k, v in tp.items()] or ["- (not known)"]
+    lines += ["", "## Provenance", ""]
+    if source:
+        lines.append(f"- **recording**: `{source}`")
+    src = metadata.get("source")
+    if src:
+        lines.append(f"- **source**: {src.get('name', src) if isinstance(src, dict) else src}")
+    for key in ("seed", "trigger_angle_deg", "format_version"):
+        if key in metadata:
+            lines.append(f"- **{key}**: {metadata[key]}")
+    engine = metadata.get("engine") or {}
+    if isinstance(engine, dict) and engine:
+        brief = ", ".join(f"{k}={v}" for k, v in engine.items() if not isinstance(v, (dict, list)))
+        lines.append(f"- **engine**: {brief}")
+    for key, value in (extra or {}).items():
+        lines.append(f"- **{key}**: {value}")
+    return "\n".join(lines) + "\n"
+
+
+def log_provenance(rec: rr.RecordingStream, text: str) -> None:
+    """Log the markdown ``text`` to ``/provenance`` (static)."""
+    rec.log(P.PROVENANCE, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)

@@ -1,0 +1,85 @@
+"""Rerun entity paths and timelines: the data's own names, with units (docs/viewer.md).
+
+One place for every path, so the loggers, the blueprint, the tests and the docs agree.
+"""
+
+from __future__ import annotations
+
+# -- timelines ----------------------------------------------------------------------
+#: Seconds since the recording's start trigger (a duration timeline).
+TIME = "time"
+#: Crank angle in whole degrees, convention frame (0 = firing TDC of cylinder 1),
+#: counted on from cycle to cycle (cycle k spans about 720 k .. 720 (k + 1)).
+CRANK_ANGLE = "crank_angle"
+#: Engine cycle number (sequence).
+CYCLE = "cycle"
+#: Training epoch (sequence).
+EPOCH = "epoch"
+TIMELINES = (TIME, CRANK_ANGLE, CYCLE, EPOCH)
+
+# -- raw topics (as acquired) -------------------------------------------------------
+RAW_ENCODER = "/raw/encoder"
+RAW_ADC = "/raw/adc"
+SETPOINT = "/testbed/setpoint"
+EVENTS = "/events"
+
+
+def raw_encoder_period(channel: str) -> str:
+    """``/raw/encoder/<channel>/period_ticks``: counter ticks between consecutive edges."""
+    return f"{RAW_ENCODER}/{channel}/period_ticks"
+
+
+def raw_adc(name: str, unit: str) -> str:
+    """``/raw/adc/<name>_<unit>``: an ADC channel in its own unit (piezo: unpegged)."""
+    return f"{RAW_ADC}/{name}_{unit}" if unit else f"{RAW_ADC}/{name}"
+
+
+# -- derived topics (processing) ----------------------------------------------------
+KINEMATICS = "/kinematics"
+KIN_OMEGA = "/kinematics/omega_rad_s"
+KIN_ALPHA = "/kinematics/alpha_rad_s2"
+KIN_OMEGA_RAW = "/kinematics/omega_raw_rad_s"
+KIN_ALPHA_RAW = "/kinematics/alpha_raw_rad_s2"
+PRESSURE = "/pressure"
+PRESSURE_MERGED = "/pressure/merged_bar"
+CYCLES = "/cycles"
+#: CycleMetrics fields logged per cylinder and cycle.
+CYCLE_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
+                "mfb10_deg", "mfb50_deg", "mfb90_deg")
+
+
+def cylinder_pressure(cylinder: int) -> str:
+    """``/pressure/cyl<k>_bar``: pegged absolute pressure of cylinder k (1-based)."""
+    return f"{PRESSURE}/cyl{cylinder}_bar"
+
+
+def cycle_metric(cylinder: int, field: str, root: str = CYCLES) -> str:
+    """``/cycles/cyl<k>/<field>``, e.g. ``/cycles/cyl1/pmax_bar``."""
+    return f"{root}/cyl{cylinder}/{field}"
+
+
+# -- model and training -------------------------------------------------------------
+MODEL = "/model"
+MODEL_TARGET = "/model/target_bar"
+MODEL_PREDICTED = "/model/predicted_bar"
+MODEL_ERROR = "/model/error"
+MODEL_ERROR_PMAX = "/model/error/pmax_pct"
+MODEL_ERROR_ANGLE = "/model/error/theta_pmax_deg"
+#: Predicted CycleMetrics (``source`` other than "measured").
+MODEL_CYCLES = "/model/cycles"
+TRAINING = "/training"
+TRAINING_BEST = "/training/best_epoch"
+
+
+def training_curve(split: str, metric: str = "mse") -> str:
+    """``/training/<split>_<metric>``, e.g. ``/training/val_mse``."""
+    return f"{TRAINING}/{split}_{metric}"
+
+
+# -- simulator truth (opt-in) and text ----------------------------------------------
+TRUTH = "/truth"
+TRUTH_OMEGA = "/truth/kinematics/omega_rad_s"
+TRUTH_ALPHA = "/truth/kinematics/alpha_rad_s2"
+TRUTH_PRESSURE = "/truth/pressure"
+TRUTH_CYCLES = "/truth/cycles"
+PROVENANCE = "/provenance"

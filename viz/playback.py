@@ -1,0 +1,123 @@
+"""Playback: log a recording (raw topics, derived topics, the pipeline's and model's output).
+
+``crankpress view FILE.mcap [--model MODEL] [-o FILE.rrd]`` ends up in :func:`view_recording`.
+
+Two hooks join other stages when they land (marked ``HOOK`` below):
+
+* processing: ``crankpress.process.pipeline.process_blocks_live(blocks, calibration=None)``,
+  expected to consume raw blocks lazily and yield derived blocks (Kinematics,
+  CylinderPressure, MergedPressure, CycleMetrics). Used when the file has no
+  ``/derived/...`` topics of its own (or ``reprocess=True``).
+* model: ``crankpress.model.predict.reconstruct(model_path, derived_blocks)``, expected to
+  return a dict with the arguments of :func:`~crankpress.viz.log_model.log_reconstruction`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..acquire import blocks as B
+from ..acquire.reader import open_recording
+from .blueprint import build_blueprint
+from .log_blocks import BlockLogger, log_provenance, provenance_markdown
+from .log_model import log_reconstruction
+from .stream import ViewerSpec, open_viewer
+
+DERIVED_PREFIX = "/derived/"
+TRUTH_PREFIX = "/truth/"
+DERIVED_TYPES = (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics)
+
+
+@dataclass
+class PlaybackSummary:
+    """What one playback logged, and what could not be done."""
+
+    blocks: int = 0
+    topics: list = field(default_factory=list)
+    processed: bool = False
+    notes: list = field(default_factory=list)
+    viewer_errors: list = field(default_factory=list)
+
+
+def _optional(module: str, name: str):
+    """``module.name`` if it exists yet, else ``None``."""
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+def _tee(blocks, listen, summary):
+    for block in blocks:
+        listen(block)
+        summary.blocks += 1
+        yield block
+
+
+def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = False, adc_stride: int = 1,
+                   reprocess: bool = False, calibration=None, warn=None) -> PlaybackSummary:
+    """Log the recording at ``path`` to the viewer ``spec``; the viewer never raises.
+
+    Parameters
+    ----------
+    path : path-like
+        A crankpress recording (.mcap).
+    spec : ViewerSpec
+        Where to log (``save`` for a .rrd file).
+    model : path-like, optional
+        A model file; its reconstruction is logged once the model hook exists.
+    include_truth : bool
+        Also log ``/truth/...`` (simulated recordings; for evaluation).
+    adc_stride : int
+        Log every n-th ADC row.
+    reprocess : bool
+        Run the pipeline even when the file has derived topics (which are then not logged).
+    calibration : EncoderCalibration, optional
+        Passed to the pipeline.
+    """
+    path = Path(path)
+    recording = open_recording(path)
+    topics = [t.topic for t in recording.topics()]
+    has_derived = any(t.startswith(DERIVED_PREFIX) for t in topics)
+    live = _optional("crankpress.process.pipeline", "process_blocks_live")  # HOOK: processing
+    run_pipeline = live is not None and (reprocess or not has_derived)
+    wanted = [t for t in topics if (include_truth or not t.startswith(TRUTH_PREFIX))
+              and not (run_pipeline and t.startswith(DERIVED_PREFIX))]
+    summary = PlaybackSummary(topics=wanted, processed=run_pipeline)
+    if live is None and not has_derived:
+        summary.notes.append("processing pipeline not available yet (crankpress.process.pipeline."
+                             "process_blocks_live): raw topics only")
+    bp = build_blueprint(model=model is not None, training=False, raw=True)
+    viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
+    with viewer:
+        trigger = float(recording.metadata.get("trigger_angle_deg", 0.0) or 0.0)
+        listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
+                                                         trigger_angle_deg=trigger))
+        extra = {"processing": "crankpress pipeline (this run)" if run_pipeline else
+                 ("derived topics of the file" if has_derived else "none")}
+        if model is not None:
+            extra["model"] = str(model)
+        if calibration is not None:
+            extra["encoder calibration"] = getattr(calibration, "source", "given")
+        viewer.call(log_provenance, provenance_markdown(recording.metadata, source=str(path), extra=extra))
+        blocks = (b for _, _, b in recording.iter_messages(wanted))
+        derived = []
+        if run_pipeline:
+            for block in live(_tee(blocks, listen, summary), calibration=calibration):
+                listen(block)
+                derived.append(block)
+        else:
+            for block in _tee(blocks, listen, summary):
+                if model is not None and isinstance(block, DERIVED_TYPES):
+                    derived.append(block)
+        if model is not None:
+            reconstruct = _optional("crankpress.model.predict", "reconstruct")  # HOOK: model
+            if reconstruct is None:
+                summary.notes.append("model reconstruction not available yet (crankpress.model.predict."
+                                     "reconstruct): --model ignored")
+            else:
+                viewer.call(log_reconstruction, **reconstruct(model, derived))
+    summary.viewer_errors = list(viewer.errors)
+    return summary
