@@ -17,20 +17,7 @@ from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder
 from .sources import Source, SourceError
 
-__all__ = ["CanToothSource", "layout_from_args", "add_layout_arguments"]
-
-
-def add_layout_arguments(p) -> None:
-    """The tooth-stream options shared by ``record --source can`` and ``import``."""
-    g = p.add_argument_group("CAN tooth stream (--source can, CAN log import)")
-    g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=0x3A0,
-                   help="identifier of the tooth frames (default 0x3A0)")
-    g.add_argument("--status-id", type=lambda s: int(s, 0), default=0x3A1,
-                   help="identifier of the status frame (default 0x3A1)")
-    g.add_argument("--extended-id", action="store_true", help="the stream uses 29-bit identifiers")
-    g.add_argument("--fd", action="store_true", help="CAN FD variant of the layout (64-byte tooth frames)")
-    g.add_argument("--timer-hz", type=float, help="device timer frequency, Hz (default: from the status frame)")
-    g.add_argument("--wheel", default="crank", help="wheel name in the recording (default crank)")
+__all__ = ["CanToothSource", "layout_from_args"]
 
 
 def layout_from_args(args) -> FrameLayout:

@@ -95,6 +95,7 @@ class ToothStreamDecoder:
                  block_frames: int = 256, reorder_depth: int = 8):
         if block_teeth < 1 or block_frames < 1 or not 1 <= reorder_depth <= 64:
             raise ValueError("need block_teeth >= 1, block_frames >= 1, 1 <= reorder_depth <= 64")
+        self.FAULT_KINDS = FAULT_KINDS
         self.layout = layout = layout or FrameLayout()
         self.bus_channel = str(bus_channel)
         self.timer_hz, self.teeth, self.missing = timer_hz, teeth, missing

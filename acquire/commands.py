@@ -1,4 +1,4 @@
-"""Command-line front ends of the acquire stage: record, info, recover, sim-config."""
+"""Command-line front ends of the acquire stage: record, import, info, recover, sim-config."""
 
 from __future__ import annotations
 
@@ -11,11 +11,26 @@ DEFAULT_DIR = Path("recordings")
 
 
 def _default_output(args) -> Path:
+    if args.source != "sim":
+        return DEFAULT_DIR / f"{args.source}_{args.channel or 'run'}.mcap"
     if args.coast_down:
         name = f"coastdown_seed{args.seed}.mcap"
     else:
         name = f"sim_{args.rpm:g}rpm_{args.load:g}Nm_seed{args.seed}.mcap"
     return DEFAULT_DIR / name
+
+
+def add_layout_arguments(p) -> None:
+    """The CAN tooth-stream options shared by ``record --source can`` and ``import``."""
+    g = p.add_argument_group("CAN tooth stream (--source can, CAN log import)")
+    g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=0x3A0,
+                   help="identifier of the tooth frames (default 0x3A0)")
+    g.add_argument("--status-id", type=lambda s: int(s, 0), default=0x3A1,
+                   help="identifier of the status frame (default 0x3A1)")
+    g.add_argument("--extended-id", action="store_true", help="the stream uses 29-bit identifiers")
+    g.add_argument("--fd", action="store_true", help="CAN FD variant of the layout (64-byte tooth frames)")
+    g.add_argument("--timer-hz", type=float, help="device timer frequency, Hz (default: from the status frame)")
+    g.add_argument("--wheel", default="crank", help="wheel name in the recording (default crank)")
 
 
 def add_record(sub) -> None:
@@ -31,7 +46,8 @@ def add_record(sub) -> None:
             "examples:\n"
             "  crankpress record --rpm 1000 --load 10 --cycles 400 -o recordings/nominal.mcap\n"
             "  crankpress record --coast-down -o recordings/coastdown.mcap\n"
-            "  crankpress sim-config -o bed.toml && crankpress record --config bed.toml"
+            "  crankpress sim-config -o bed.toml && crankpress record --config bed.toml\n"
+            "  crankpress record --source can --interface socketcan --channel can0 -o run.mcap"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -46,6 +62,16 @@ def add_record(sub) -> None:
     p.add_argument("-o", "--output", type=Path, help="output .mcap (default: recordings/<test point>.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("live hardware sources (--source can | nidaqmx)")
+    g.add_argument("--interface", help="python-can interface: socketcan, pcan, vector, kvaser, virtual ...")
+    g.add_argument("--channel", help="python-can channel, e.g. can0, PCAN_USBBUS1, 0")
+    g.add_argument("--bitrate", type=int, help="CAN bit rate, bit/s (where the interface sets it)")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s")
+    g.add_argument("--duration", type=float, help="stop after this much recorded time, s (default: until idle)")
+    g.add_argument("--idle-timeout", type=float, default=2.0,
+                   help="stop when no frame arrived for this long, s (default 2)")
+    g.add_argument("--daq-config", type=Path, help="NI-DAQmx task configuration (TOML, docs/importing.md)")
+    add_layout_arguments(p)
     p.set_defaults(func=run_record)
 
 
@@ -53,7 +79,7 @@ def _make_source(args):
     from .sources import source_class
 
     cls = source_class(args.source)
-    if args.source != "sim":  # pragma: no cover - other sources come with their adapters
+    if args.source != "sim":  # hardware and file sources build themselves from the options
         return cls.from_args(args)
     from .sim.config import SimConfig
 
@@ -86,7 +112,88 @@ def run_record(args) -> int:
         print(f"  {name:<16} {count:>7} blocks")
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")
+    _print_stream_counts(source)
     print(f"next: crankpress info {out}")
+    return 0
+
+
+def _print_stream_counts(source) -> None:
+    """Frame and fault counts of a CAN tooth stream (nothing for other sources)."""
+    dec = getattr(source, "decoder", None)
+    if dec is None:
+        return
+    c = dec.counts
+    print(f"  CAN: {c['frames']} stream frames ({c['status_frames']} status), {c['teeth']} teeth, "
+          f"{c['ignored_frames']} frames of other ids ignored")
+    faults = {k: v for k, v in c.items() if k in dec.FAULT_KINDS and v}
+    if faults:
+        print("  marked in /events: " + ", ".join(f"{k}={v}" for k, v in faults.items()))
+
+
+def add_import(sub) -> None:
+    p = sub.add_parser(
+        "import",
+        help="import a TDMS, CSV or CAN log (.blf .asc .log .trc) file into an MCAP recording",
+        description=(
+            "Turn a foreign recording into the same raw blocks a live recording holds. "
+            "TDMS (LabVIEW/NI, needs the tdms extra) and CSV files need a mapping file "
+            "(--map, docs/importing.md) from their channel names to roles; CAN logs are "
+            "decoded with the tooth-stream layout (docs/can-frame-layout.md), frames of "
+            "other identifiers are ignored. An existing output is never overwritten."
+        ),
+        epilog=(
+            "examples:\n"
+            "  crankpress import run.tdms --map bed.toml -o recordings/run.mcap\n"
+            "  crankpress import vehicle.blf -o recordings/vehicle.mcap --tooth-id 0x3A0\n"
+            "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", type=Path, help="input: .tdms, .csv, .blf, .asc, .log (candump) or .trc")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output .mcap")
+    p.add_argument("--map", type=Path, help="mapping file (TOML) for .tdms and .csv inputs")
+    p.add_argument("--bus-channel", default="can0", help="bus name for the raw CAN topic (default can0)")
+    p.add_argument("--block-s", type=float, default=0.1, help="data per block for TDMS/CSV, s (default 0.1)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_layout_arguments(p)
+    p.set_defaults(func=run_import)
+
+
+def _import_source(args):
+    from .can_import import CAN_LOG_SUFFIXES, CanLogSource
+    from .can_source import layout_from_args
+    from .sources import SourceError, source_class
+
+    suffix = args.file.suffix.lower()
+    if suffix in (".tdms", ".csv"):
+        if args.map is None:
+            raise SourceError(f"importing {suffix} needs --map MAP.toml (docs/importing.md)")
+        cls = source_class("tdms" if suffix == ".tdms" else "csv")
+        return cls(args.file, args.map, block_s=args.block_s)
+    if suffix in CAN_LOG_SUFFIXES:
+        return CanLogSource(args.file, layout=layout_from_args(args), bus_channel=args.bus_channel,
+                            timer_hz=args.timer_hz)
+    raise SourceError(f"{args.file}: unknown input type {suffix!r}; import reads .tdms, .csv, "
+                      + ", ".join(CAN_LOG_SUFFIXES))
+
+
+def run_import(args) -> int:
+    from .record import record
+
+    if args.output.exists() and not args.overwrite:
+        print(f"error: {args.output} exists; crankpress never overwrites a recording "
+              "(choose another -o name, or pass --overwrite)", file=sys.stderr)
+        return 2
+    source = _import_source(args)
+    with source:
+        summary = record(source, args.output, overwrite=args.overwrite, progress=not args.quiet)
+    print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
+          f"{summary.duration_s:.2f} s of data")
+    for name, count in sorted(summary.counts.items()):
+        print(f"  {name:<16} {count:>7} blocks")
+    _print_stream_counts(source)
+    print(f"next: crankpress info {args.output}")
     return 0
 
 
@@ -234,4 +341,4 @@ def run_sim_config(args) -> int:
     return 0
 
 
-COMMANDS = (add_record, add_info, add_recover, add_sim_config)
+COMMANDS = (add_record, add_import, add_info, add_recover, add_sim_config)

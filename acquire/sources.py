@@ -14,6 +14,11 @@ from typing import Iterator
 #: Source name -> "module:class". Extended as adapters are added.
 SOURCES = {
     "sim": "crankpress.acquire.sim.testbed:SimTestBed",
+    "can": "crankpress.acquire.can_source:CanToothSource",
+    "can-log": "crankpress.acquire.can_import:CanLogSource",
+    "tdms": "crankpress.acquire.tdms_import:TdmsSource",
+    "csv": "crankpress.acquire.csv_import:CsvSource",
+    "nidaqmx": "crankpress.acquire.nidaqmx_source:NidaqmxSource",
 }
 
 

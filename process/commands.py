@@ -55,4 +55,47 @@ def run_calibrate(args) -> int:
     return 0
 
 
-COMMANDS = (add_calibrate,)
+def add_process(sub) -> None:
+    p = sub.add_parser(
+        "process",
+        help="process a raw recording into derived kinematics, pressures and cycle metrics",
+        description=(
+            "Run the processing chain over a raw recording: edge times, revolution checks, "
+            "calibrated crank speed and acceleration on the angle grid (order-filtered), "
+            "pressure mapped to crank angle and pegged, firing-TDC detection, the merged "
+            "trace and per-cycle metrics (Pmax, angle of Pmax, IMEP, PMEP, MFB10/50/90). "
+            "The output is a new MCAP file with /derived/ topics and provenance; revolutions "
+            "and cycles that could not be used are listed, never silently repaired."
+        ),
+        epilog=(
+            "example:\n"
+            "  crankpress process recordings/nominal.mcap --encoder recordings/encoder.json \\\n"
+            "      -o recordings/nominal_processed.mcap"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", type=Path, help="raw recording (.mcap)")
+    p.add_argument("--encoder", type=Path, help="encoder calibration (.json from `crankpress calibrate`); "
+                   "without it the marks are taken as exactly 1 deg apart (not recommended)")
+    p.add_argument("-o", "--output", type=Path, help="derived recording (default: <input>_processed.mcap)")
+    p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default 1)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_process)
+
+
+def run_process(args) -> int:
+    from .calibration import EncoderCalibration
+    from .offline import format_summary, process_recording
+
+    out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    cal = EncoderCalibration.load(args.encoder) if args.encoder else None
+    if cal is None:
+        print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
+    summary = process_recording(args.file, out, calibration=cal, step_deg=args.step,
+                                overwrite=args.overwrite, progress=not args.quiet)
+    print(format_summary(summary))
+    return 0
+
+
+COMMANDS = (add_calibrate, add_process)

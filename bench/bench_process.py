@@ -1,0 +1,131 @@
+"""Processing throughput at the nominal test point, against only reading the file.
+
+Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 kS/s,
+~48 s) to a temporary MCAP, then measures (median of ``--repeat`` runs):
+
+(a) reading, decompressing and decoding the raw topics (``/raw/adc``,
+    ``/raw/encoder/rev``, ``/raw/encoder/deg``);
+(b) the whole processing from the file: the same reading, fed block by block into
+    :func:`crankpress.process.pipeline.process_blocks_live`.
+
+Prints the real-time factor of (b), the ratio (b)/(a) (acceptance: >= 100x real time and
+<= 2x), and the split of the processing time over the stages (from a separate,
+instrumented run over the blocks in memory).
+
+    python bench/bench_process.py [--cycles 400] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from crankpress.acquire.blocks import CounterBlock
+from crankpress.acquire.reader import open_recording
+from crankpress.acquire.record import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.process import pipeline as P
+from crankpress.process.calibration import calibrate_from_blocks
+
+RAW_TOPICS = ["/raw/adc", "/raw/encoder/rev", "/raw/encoder/deg"]
+STAGES = ["edges_step", "revolutions_step", "kinematics_step", "pressure_step", "cycles_step",
+          "_cycle_outputs", "cycle_metrics"]
+
+
+def read_only(path) -> int:
+    n = 0
+    for _topic, _t, _block in open_recording(path).iter_messages(RAW_TOPICS):
+        n += 1
+    return n
+
+
+def read_and_process(path, cfg) -> int:
+    blocks = (b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS))
+    n = 0
+    for _ in P.process_blocks_live(blocks, cfg):
+        n += 1
+    return n
+
+
+def median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def stage_split(blocks, cfg) -> tuple[float, dict]:
+    """Processing time of ``blocks`` in memory, and the time spent in each stage (s).
+
+    ``_cycle_outputs`` includes ``cycle_metrics``.
+    """
+    acc: collections.Counter = collections.Counter()
+    originals = {name: getattr(P, name) for name in STAGES}
+
+    def wrap(name, f):
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            r = f(*a, **k)
+            acc[name] += time.perf_counter() - t0
+            return r
+        return g
+
+    try:
+        for name, f in originals.items():
+            setattr(P, name, wrap(name, f))
+        t0 = time.perf_counter()
+        list(P.process_blocks_live(blocks, cfg))
+        total = time.perf_counter() - t0
+    finally:
+        for name, f in originals.items():
+            setattr(P, name, f)
+    return total, dict(acc)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=400, help="engine cycles of the test point")
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions; the median is reported")
+    args = ap.parse_args()
+
+    cal = calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks() if isinstance(b, CounterBlock)])
+    bed = SimTestBed(cycles=args.cycles, seed=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "nominal.mcap"
+        record(bed, path, progress=False)
+        rec = open_recording(path)
+        cfg = P.PipelineConfig.from_metadata(rec.metadata, calibration=cal)
+        blocks = [b for _topic, _t, b in rec.iter_messages(RAW_TOPICS)]
+        adc = [b for b in blocks if hasattr(b, "sample_rate_hz")]
+        duration = sum(len(b) for b in adc) / adc[0].sample_rate_hz
+        size_mb = path.stat().st_size / 1e6
+
+        # warm-up (numba compilation / cache load, file cache)
+        read_only(path)
+        list(P.process_blocks_live(blocks[:300], cfg))
+
+        t_read = median_time(lambda: read_only(path), args.repeat)
+        t_full = median_time(lambda: read_and_process(path, cfg), args.repeat)
+        t_mem = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
+        _, split = stage_split(blocks, cfg)
+
+    print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
+    print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
+    print(f"(b) read + process_blocks_live:      {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
+    print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
+    print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")
+    print("stage split (s, one instrumented in-memory run; _cycle_outputs includes cycle_metrics):")
+    for name in STAGES:
+        print(f"    {name:18s} {split.get(name, 0.0):7.3f}")
+    ok = duration / t_full >= 100.0 and t_full / t_read <= 2.0
+    print("acceptance (>= 100x real time, <= 2x reading):", "met" if ok else "NOT met")
+
+
+if __name__ == "__main__":
+    main()

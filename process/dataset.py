@@ -1,0 +1,149 @@
+"""Processed recordings as numpy arrays per engine cycle: what the model stage consumes.
+
+A :class:`CycleSet` holds, for every complete engine cycle, the kinematics and the
+pressures on the same crank-angle window (convention frame, from the firing TDC of
+cylinder 1 minus half a firing interval: -120 .. 600 deg for three cylinders), so that
+cycle ``i`` of every array lines up sample for sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..acquire import blocks as B
+
+METRIC_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
+                 "mfb10_deg", "mfb50_deg", "mfb90_deg")
+
+
+@dataclass(frozen=True)
+class CycleSet:
+    """Angle-domain data of a processed recording, one row per engine cycle.
+
+    Attributes
+    ----------
+    cycles : ndarray of int (n,)
+        Engine cycle numbers.
+    theta_deg : ndarray (n, N)
+        Convention-frame crank angle of every sample.
+    omega_rad_s, alpha_rad_s2 : ndarray (n, N)
+        Calibrated, order-filtered crank speed and acceleration.
+    merged_bar : ndarray (n, N)
+        The merged pressure trace (the firing cylinder around each firing TDC).
+    pressure_bar : ndarray (n, N, n_cylinders)
+        Pegged absolute pressure of every cylinder.
+    metrics : dict of str -> ndarray (n, n_cylinders)
+        Per-cycle figures (``pmax_bar``, ``theta_pmax_deg``, ``imep_net_bar`` ...), NaN
+        where a cylinder's cycle was skipped.
+    dropped : tuple of (cycle, reason)
+        Cycles left out and why.
+    metadata : dict
+        Metadata sections of the recording (engine, test point, provenance ...).
+    """
+
+    cycles: np.ndarray
+    theta_deg: np.ndarray
+    omega_rad_s: np.ndarray
+    alpha_rad_s2: np.ndarray
+    merged_bar: np.ndarray
+    pressure_bar: np.ndarray
+    metrics: dict
+    dropped: tuple = ()
+    metadata: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.cycles.shape[0])
+
+    @property
+    def step_deg(self) -> float:
+        return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
+
+    def select(self, index) -> "CycleSet":
+        """The cycles at ``index`` (slice, boolean mask or integer array)."""
+        idx = np.arange(len(self))[index]
+        return CycleSet(self.cycles[idx], self.theta_deg[idx], self.omega_rad_s[idx], self.alpha_rad_s2[idx],
+                        self.merged_bar[idx], self.pressure_bar[idx],
+                        {k: v[idx] for k, v in self.metrics.items()}, self.dropped, self.metadata)
+
+    def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
+        """Crank acceleration synthesised from the measured pressures (method.md 5), (n, N)."""
+        from .pipeline import PipelineConfig
+        from .synthesis import inertia_from_metadata, synthesised_acceleration_rad_s2
+
+        geo = PipelineConfig.from_metadata(self.metadata).geometry
+        inertia = inertia_kg_m2 or inertia_from_metadata(self.metadata)
+        return np.stack([synthesised_acceleration_rad_s2(self.theta_deg[i], self.pressure_bar[i], geo, inertia)
+                         for i in range(len(self))]) if len(self) else np.zeros((0, self.theta_deg.shape[1]))
+
+
+def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
+    """Assemble a :class:`CycleSet` from derived blocks (as yielded by the pipeline)."""
+    kin, pressure, merged, metric_rows, dropped = [], {}, {}, {}, []
+    for b in derived_blocks:
+        if isinstance(b, B.Kinematics):
+            kin.append(b)
+        elif isinstance(b, B.CylinderPressure):
+            pressure[b.cycle] = b
+        elif isinstance(b, B.MergedPressure):
+            merged[b.cycle] = b
+        elif isinstance(b, B.CycleMetrics):
+            metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
+    if not merged:
+        raise ValueError("no processed cycles (no /derived/merged messages): was the recording processed?")
+    first = next(iter(merged.values()))
+    step, n = first.step_deg, first.pressure_bar.shape[0]
+    n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
+    # kinematics into one array indexed by convention-frame grid index
+    if kin:
+        idx = np.concatenate([np.round(((b.first_index + np.arange(len(b))) * b.step_deg + b.frame_offset_deg)
+                                       / step).astype(np.int64) for b in kin])
+        lo = int(idx.min())
+        size = int(idx.max()) - lo + 1
+        w = np.full(size, np.nan)
+        a = np.full(size, np.nan)
+        w[idx - lo] = np.concatenate([b.omega_rad_s for b in kin])
+        a[idx - lo] = np.concatenate([b.alpha_rad_s2 for b in kin])
+    rows = []
+    for k in sorted(merged):
+        m = merged[k]
+        g0 = int(round(m.theta0_deg / step))
+        if not kin or g0 - lo < 0 or g0 - lo + n > size:
+            dropped.append((k, "kinematics do not cover the cycle"))
+            continue
+        wk, ak = w[g0 - lo:g0 - lo + n], a[g0 - lo:g0 - lo + n]
+        if np.isnan(wk).any() or np.isnan(ak).any():
+            dropped.append((k, "kinematics missing in the cycle (excluded revolution)"))
+            continue
+        if k not in pressure:
+            dropped.append((k, "no cylinder pressures"))
+            continue
+        rows.append((k, m.theta0_deg + step * np.arange(n), wk, ak, m.pressure_bar, pressure[k].pressure_bar))
+    metrics = {f: np.full((len(rows), n_cyl), np.nan) for f in METRIC_FIELDS}
+    for i, (k, *_rest) in enumerate(rows):
+        for c, mb in metric_rows.get(k, {}).items():
+            for f in METRIC_FIELDS:
+                metrics[f][i, c - 1] = getattr(mb, f)
+    if not rows:
+        raise ValueError(f"no complete cycles: {len(dropped)} dropped, e.g. {dropped[:1]}")
+    return CycleSet(
+        cycles=np.array([r[0] for r in rows], dtype=np.int64),
+        theta_deg=np.stack([r[1] for r in rows]),
+        omega_rad_s=np.stack([r[2] for r in rows]),
+        alpha_rad_s2=np.stack([r[3] for r in rows]),
+        merged_bar=np.stack([r[4] for r in rows]),
+        pressure_bar=np.stack([r[5] for r in rows]),
+        metrics=metrics,
+        dropped=tuple(dropped),
+        metadata=dict(metadata or {}),
+    )
+
+
+def load_cycles(path) -> CycleSet:
+    """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
+    from ..acquire.reader import open_recording
+
+    rec = open_recording(path)
+    topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
+    return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)

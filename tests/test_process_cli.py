@@ -1,0 +1,70 @@
+"""`crankpress calibrate` + `crankpress process` end to end, provenance, and live == offline."""
+
+import json
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.reader import open_recording
+from crankpress.acquire.record import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.process.calibration import EncoderCalibration
+from crankpress.process.dataset import cycle_set, load_cycles
+from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("proc")
+    record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
+    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3), d / "run.mcap", progress=False)
+    assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
+    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "out.mcap"), "-q"]) == 0
+    return d
+
+
+def test_derived_file_has_topics_and_provenance(files):
+    rec = open_recording(files / "out.mcap")
+    topics = {t.topic: t.count for t in rec.topics()}
+    assert topics["/derived/merged"] >= 20 and topics["/derived/cycles"] >= 60
+    assert not any(t.startswith("/raw/") or t.startswith("/truth/") for t in topics)
+    prov = rec.metadata["provenance"]
+    assert prov["source_recording"] == "run.mcap" and len(prov["source_sha256"]) == 64
+    assert prov["encoder_calibration"] == "coast.mcap"
+    cal = EncoderCalibration.load(files / "enc.json")
+    attached = json.loads(rec.attachments()["encoder.json"][1])
+    assert attached["mark_deg"] == [float(v) for v in cal.mark_deg]
+
+
+def test_cycles_match_truth(files):
+    cs = load_cycles(files / "out.mcap")
+    truth = {(c.cycle, c.cylinder): c for c in open_recording(files / "run.mcap").blocks("/truth/cycles")}
+    assert cs.merged_bar.shape == (len(cs), 720) and cs.pressure_bar.shape == (len(cs), 720, 3)
+    assert np.all(np.diff(cs.theta_deg[0]) == 1.0) and cs.theta_deg[0, 0] % 720 == 600  # -120 + 720 k
+    errs = [abs(cs.metrics["pmax_bar"][i, c - 1] / truth[(k, c)].pmax_bar - 1)
+            for i, k in enumerate(cs.cycles) for c in (1, 2, 3)]
+    assert max(errs) < 0.005
+    # the merged trace is the firing cylinder's pressure around each firing TDC
+    i = 0
+    for c, tdc in ((1, 0), (2, 240), (3, 480)):
+        j = int(tdc + 120)
+        assert cs.merged_bar[i, j] == cs.pressure_bar[i, j, c - 1]
+
+
+def test_live_pipeline_equals_file_processing(files):
+    rec = open_recording(files / "run.mcap")
+    cal = EncoderCalibration.load(files / "enc.json")
+    cfg = PipelineConfig.from_metadata(rec.metadata, calibration=cal)
+    live = cycle_set(process_blocks_live(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3).blocks(), cfg))
+    offline = load_cycles(files / "out.mcap")
+    assert np.array_equal(live.cycles, offline.cycles)
+    for f in ("omega_rad_s", "alpha_rad_s2", "merged_bar", "pressure_bar"):
+        assert getattr(live, f).tobytes() == getattr(offline, f).tobytes(), f
+
+
+def test_process_refuses_to_overwrite_and_bad_input(files, capsys):
+    assert main(["process", str(files / "run.mcap"), "-o", str(files / "out.mcap"), "-q"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["process", str(files / "out.mcap"), "-o", str(files / "again.mcap"), "-q"]) == 2
+    assert "no raw encoder topics" in capsys.readouterr().err
