@@ -137,9 +137,9 @@ class Recorder:
         self._sequence[channel_id] = 0
         return channel_id
 
-    def write(self, block) -> None:
-        """Append one block (its topic and log time follow from the block itself)."""
-        topic = codec.topic_for(block)
+    def write(self, block, topic: str | None = None) -> None:
+        """Append one block; its topic follows from its type unless given (log time from the block)."""
+        topic = topic or codec.topic_for(block)
         channel_id = self._channel(topic, codec.message_name(block))
         data = codec.encode(block)
         log_time = max(ns_from_s(block.time_s), 0)

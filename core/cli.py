@@ -22,7 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     from .acquire.commands import COMMANDS as ACQUIRE
     from .demo import add_demo
+    from .model.commands import COMMANDS as MODEL
     from .process.commands import COMMANDS as PROCESS
+    from .viz.commands import COMMANDS as VIZ
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -30,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
-    for add in ACQUIRE + PROCESS:
+    for add in ACQUIRE + PROCESS + MODEL + VIZ:
         add(sub)
     return parser
 
@@ -40,6 +42,7 @@ def main(argv=None) -> int:
     from .acquire.reader import RecordingError
     from .acquire.recorder import RecordingExistsError
     from .acquire.sources import SourceError
+    from .model.io import ModelFileError
     from .process.calibration import CalibrationError
 
     parser = build_parser()
@@ -49,7 +52,7 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (RecordingError, RecordingExistsError, SourceError, CalibrationError, FileExistsError,
+    except (RecordingError, RecordingExistsError, SourceError, CalibrationError, ModelFileError, FileExistsError,
             FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from .state import evolve
@@ -182,13 +183,71 @@ def cycles_init(config: CyclesConfig | None = None, fine_step_deg: float = 0.1,
                        phase_deg=cfg.phase_deg)
 
 
+# ---- kernels ----------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _column_mean(values, col, i0, i1):
+    """Mean of ``values[i0:i1, col]``; NaN if any sample is NaN (plain loop sum / n)."""
+    acc = 0.0
+    for i in range(i0, i1):
+        v = values[i, col]
+        if v != v:
+            return np.nan
+        acc += v
+    return acc / (i1 - i0)
+
+
+def column_mean_reference(values, col, i0, i1):
+    """Plain-NumPy reference of :func:`_column_mean`."""
+    v = values[i0:i1, col]
+    return np.nan if np.isnan(v).any() else float(v.mean())
+
+
+@numba.njit(cache=True)
+def _peg_kernel(values, col, r0, n, i_abs, step, xp, fp, theta_out, p_out):
+    """Pegged window: ``p_out[j] = values[r0 + j, col] + interp(theta_j, xp, fp)`` with
+    ``theta_out[j] = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending).
+
+    Returns the first ``j`` whose sample is NaN, or -1 when the window is complete.
+    """
+    m = xp.shape[0]
+    k = 0
+    for j in range(n):
+        v = values[r0 + j, col]
+        if v != v:
+            return j
+        x = (i_abs + j) * step
+        theta_out[j] = x
+        if x <= xp[0]:
+            off = fp[0]
+        elif x >= xp[m - 1]:
+            off = fp[m - 1]
+        else:
+            while k < m - 2 and xp[k + 1] <= x:
+                k += 1
+            while k > 0 and xp[k] > x:
+                k -= 1
+            slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
+            off = slope * (x - xp[k]) + fp[k]
+        p_out[j] = v + off
+    return -1
+
+
+def peg_reference(values, col, r0, n, i_abs, step, xp, fp):
+    """Plain-NumPy reference of :func:`_peg_kernel`: (theta, p) or the first NaN index."""
+    raw = values[r0:r0 + n, col]
+    if np.isnan(raw).any():
+        return int(np.argmax(np.isnan(raw)))
+    theta = (i_abs + np.arange(n)) * step
+    return theta, raw + np.interp(theta, xp, fp)
+
+
 # ---- firing TDC ------------------------------------------------------------------------
 def _window_mean(buf: _Buf, col: int, a_deg: float, b_deg: float):
     ia, ib = int(round(a_deg / buf.step_deg)), int(round(b_deg / buf.step_deg)) + 1
     if ia < buf.first or ib > buf.end:
         return None
-    v = buf.values[ia - buf.first:ib - buf.first, col]
-    return None if np.isnan(v).any() else float(v.mean())
+    m = _column_mean(buf.values, col, ia - buf.first, ib - buf.first)
+    return None if m != m else float(m)
 
 
 def _detect_phase(state: CyclesState):
@@ -251,21 +310,28 @@ def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_
     ia, ib = int(round(a_deg / s)) - shift, int(round(b_deg / s)) - shift + 1
     if ia < buf.first or ib > buf.end:
         return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
-    raw = buf.values[ia - buf.first:ib - buf.first, c]
-    if np.isnan(raw).any():
-        bad = (ia + int(np.argmax(np.isnan(raw))) + shift) * s
-        return f"cylinder {c + 1} at {bad:.1f} deg is not covered (flagged revolution)"
     tdc_c = state.config.firing_tdc_deg[c]
     k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
     k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
     ks = range(k0, k1 + 1)
+    n = ib - ia
+    theta, p = np.empty(n), np.empty(n)
+    r0 = ia - buf.first
+    # (the knots of a cycle that is ready are covered, so evaluating them before the hole
+    # check caches the same values as evaluating them later)
     vals = [_knot(state, knots, c, k) for k in ks]
-    for v in vals:
-        if isinstance(v, str):
-            return v
-    theta = (np.arange(ia, ib) + shift) * s
-    offset = np.interp(theta, [_bdc_deg(state, c, k) for k in ks], vals)
-    return theta, buf.t_s[ia - buf.first:ib - buf.first], raw + offset, np.array(vals)
+    knot_reason = next((v for v in vals if isinstance(v, str)), None)
+    if knot_reason is None:
+        fp = np.array(vals)
+        xp = np.array([_bdc_deg(state, c, k) for k in ks])
+    else:
+        fp = xp = np.zeros(1)
+    bad = _peg_kernel(buf.values, c, r0, n, ia + shift, s, xp, fp, theta, p)
+    if bad >= 0:
+        return f"cylinder {c + 1} at {(ia + bad + shift) * s:.1f} deg is not covered (flagged revolution)"
+    if knot_reason is not None:
+        return knot_reason
+    return theta, buf.t_s[r0:r0 + n], p, fp
 
 
 def _covered_to(state: CyclesState) -> float:

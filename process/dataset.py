@@ -39,6 +39,8 @@ class CycleSet:
         where a cylinder's cycle was skipped.
     dropped : tuple of (cycle, reason)
         Cycles left out and why.
+    time_s : ndarray (n,)
+        Time of each cycle's first sample, s since the recording's trigger.
     metadata : dict
         Metadata sections of the recording (engine, test point, provenance ...).
     """
@@ -52,6 +54,7 @@ class CycleSet:
     metrics: dict
     dropped: tuple = ()
     metadata: dict = field(default_factory=dict)
+    time_s: np.ndarray | None = None  # (n,) time of each cycle's first sample, s since the trigger
 
     def __len__(self) -> int:
         return int(self.cycles.shape[0])
@@ -65,7 +68,8 @@ class CycleSet:
         idx = np.arange(len(self))[index]
         return CycleSet(self.cycles[idx], self.theta_deg[idx], self.omega_rad_s[idx], self.alpha_rad_s2[idx],
                         self.merged_bar[idx], self.pressure_bar[idx],
-                        {k: v[idx] for k, v in self.metrics.items()}, self.dropped, self.metadata)
+                        {k: v[idx] for k, v in self.metrics.items()}, self.dropped, self.metadata,
+                        None if self.time_s is None else self.time_s[idx])
 
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
         """Crank acceleration synthesised from the measured pressures (method.md 5), (n, N)."""
@@ -119,7 +123,8 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
         if k not in pressure:
             dropped.append((k, "no cylinder pressures"))
             continue
-        rows.append((k, m.theta0_deg + step * np.arange(n), wk, ak, m.pressure_bar, pressure[k].pressure_bar))
+        rows.append((k, m.theta0_deg + step * np.arange(n), wk, ak, m.pressure_bar, pressure[k].pressure_bar,
+                     m.time_s))
     metrics = {f: np.full((len(rows), n_cyl), np.nan) for f in METRIC_FIELDS}
     for i, (k, *_rest) in enumerate(rows):
         for c, mb in metric_rows.get(k, {}).items():
@@ -137,6 +142,7 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
         metrics=metrics,
         dropped=tuple(dropped),
         metadata=dict(metadata or {}),
+        time_s=np.array([r[6] for r in rows]),
     )
 
 

@@ -213,15 +213,59 @@ def _interp_samples(samples, first, u, out):
 
 @numba.njit(cache=True)
 def _fir_decimate(x, h, ratio, start, n_out, out):
-    """``out[m] = sum_k h[k] x[start + m ratio + k]`` (``x`` (n, n_ch), ``out`` (n_out, n_ch))."""
+    """``out[m] = sum_k h[k] x[start + m ratio + k]`` (``x`` (n, n_ch), ``out`` (n_out, n_ch)).
+
+    Taps outer, channels inner: one pass over the contiguous rows of ``x`` per output
+    (the channels of a row are adjacent), summed in tap order for every channel.
+    """
+    nt = h.shape[0]
+    nc = x.shape[1]
+    acc = np.empty(nc)
+    for m in range(n_out):
+        base = start + m * ratio
+        for c in range(nc):
+            acc[c] = 0.0
+        for k in range(nt):
+            hk = h[k]
+            for c in range(nc):
+                acc[c] += hk * x[base + k, c]
+        for c in range(nc):
+            out[m, c] = acc[c]
+
+
+@numba.njit(cache=True)
+def _fir_decimate4(x, h, ratio, start, n_out, out):
+    """:func:`_fir_decimate` for exactly 4 channels (the channel loop unrolled; the same sums)."""
     nt = h.shape[0]
     for m in range(n_out):
         base = start + m * ratio
-        for c in range(x.shape[1]):
-            acc = 0.0
-            for k in range(nt):
-                acc += h[k] * x[base + k, c]
-            out[m, c] = acc
+        a0 = a1 = a2 = a3 = 0.0
+        for k in range(nt):
+            hk = h[k]
+            r = base + k
+            a0 += hk * x[r, 0]
+            a1 += hk * x[r, 1]
+            a2 += hk * x[r, 2]
+            a3 += hk * x[r, 3]
+        out[m, 0] = a0
+        out[m, 1] = a1
+        out[m, 2] = a2
+        out[m, 3] = a3
+
+
+@numba.njit(cache=True)
+def _append_samples(old, codes, col, scale_a, offset_a, scale_b, offset_b, out):
+    """``out`` = ``old`` rows, then the physical values of ``codes[:, col[i]]``:
+    ``(code * scale_a + offset_a) * scale_b + offset_b`` per output channel (the
+    arithmetic of :meth:`AnalogBlock.values`)."""
+    n_old = old.shape[0]
+    for i in range(n_old):
+        for c in range(old.shape[1]):
+            out[i, c] = old[i, c]
+    for i in range(codes.shape[0]):
+        for c in range(col.shape[0]):
+            v = np.float64(codes[i, col[c]]) * scale_a[c] + offset_a[c]
+            out[n_old + i, c] = v * scale_b[c] + offset_b[c]
 
 
 def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
@@ -241,10 +285,16 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
     if block.sample_rate_hz != state.sample_rate_hz:
         raise PressureInputError(f"analogue sample rate changed from {state.sample_rate_hz} to "
                                  f"{block.sample_rate_hz} Hz at sample {block.first_sample}")
-    vals = np.column_stack([block.values(block.channels[i].name) for i in state.col]) \
-        if len(block) else np.zeros((0, len(state.col)))
-    return evolve(state, samples=np.concatenate((state.samples, vals)),
-                   next_sample=block.first_sample + len(block))
+    if not len(block):
+        return state
+    chans = [block.channels[i] for i in state.col]
+    out = np.empty((state.samples.shape[0] + len(block), len(state.col)))
+    _append_samples(state.samples, np.ascontiguousarray(block.codes), np.array(state.col, dtype=np.int64),
+                    np.array([ch.volts_per_code for ch in chans], dtype=np.float64),
+                    np.array([ch.volts_offset for ch in chans], dtype=np.float64),
+                    np.array([ch.unit_per_volt for ch in chans], dtype=np.float64),
+                    np.array([ch.unit_offset for ch in chans], dtype=np.float64), out)
+    return evolve(state, samples=out, next_sample=block.first_sample + len(block))
 
 
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
@@ -317,7 +367,8 @@ def _produce_grid(state: PressureState, fine: AngleTrace):
     if m1 >= m0:
         n_out = m1 - m0 + 1
         out = np.empty((n_out, buf.shape[1]))
-        _fir_decimate(buf, state.fir, ratio, m0 * ratio - half - first, n_out, out)
+        (_fir_decimate4 if buf.shape[1] == 4 else _fir_decimate)(
+            buf, state.fir, ratio, m0 * ratio - half - first, n_out, out)
         t = bt[np.arange(m0, m1 + 1) * ratio - first]
         trace = AngleTrace(m0, cfg.grid_step_deg, t, out, cfg.channels)
         keep = (m1 + 1) * ratio - half - first

@@ -70,16 +70,17 @@ def _window(timeline: str, deg: int):
                                 end=rrb.TimeRangeBoundary.cursor_relative())
 
 
-def _engine_tab(window_deg: int, model: bool, provenance) -> rrb.Container:
+def _engine_tab(window_deg: int, model: bool, provenance, n_cylinders: int) -> rrb.Container:
     angle = _window(P.CRANK_ANGLE, window_deg)
     kin = rrb.Vertical(
         rrb.TimeSeriesView(name="Crank speed, rad/s", origin=P.KINEMATICS,
-                           contents=[P.KIN_OMEGA, P.KIN_OMEGA_RAW], time_ranges=angle),
+                           contents=P.KIN_OMEGA, time_ranges=angle),
         rrb.TimeSeriesView(name="Crank acceleration, rad/s²", origin=P.KINEMATICS,
-                           contents=[P.KIN_ALPHA, P.KIN_ALPHA_RAW], time_ranges=angle),
+                           contents=P.KIN_ALPHA, time_ranges=angle),
     )
     pressure = [rrb.TimeSeriesView(name="Cylinder pressures, bar", origin=P.PRESSURE, time_ranges=angle)]
-    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES, contents="$origin/*/pmax_bar")]
+    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES,
+                                    contents=[P.cycle_metric(k, "pmax_bar") for k in range(1, n_cylinders + 1)])]
     if model:
         pressure.append(rrb.TimeSeriesView(name="Target vs reconstructed, bar", origin=P.MODEL,
                                            contents=[P.MODEL_TARGET, P.MODEL_PREDICTED], time_ranges=angle))
@@ -97,12 +98,14 @@ def _engine_tab(window_deg: int, model: bool, provenance) -> rrb.Container:
     )
 
 
-def build_blueprint(*, model: bool = True, training: bool = True, raw: bool = True,
-                    window_deg: int = 720, timeline: str = P.CRANK_ANGLE) -> rrb.Blueprint:
+def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool = True, raw: bool = True,
+                    window_deg: int = 1440, timeline: str = P.CRANK_ANGLE) -> rrb.Blueprint:
     """The default crankpress layout.
 
     Parameters
     ----------
+    n_cylinders : int
+        Cylinders shown in the per-cycle Pmax view.
     model : bool
         Show target against reconstructed pressure and the per-cycle model errors.
     training : bool
@@ -111,7 +114,8 @@ def build_blueprint(*, model: bool = True, training: bool = True, raw: bool = Tr
     raw : bool
         Add a "Raw" tab: encoder periods, ADC channels, set points and events.
     window_deg : int
-        Crank-angle traces show this many degrees before the time cursor (720 = one cycle).
+        Crank-angle traces show this many degrees before the time cursor (1440 = two cycles, so the
+        last complete cycle is in view while the next one is still being processed).
     timeline : str
         Timeline selected when the viewer opens (``crank_angle``, ``epoch`` for a training run).
 
@@ -126,7 +130,7 @@ def build_blueprint(*, model: bool = True, training: bool = True, raw: bool = Tr
     >>> bp = build_blueprint(training=False)
     """
     provenance = rrb.TextDocumentView(name="Test point and provenance", origin=P.PROVENANCE)
-    tabs = [_engine_tab(int(window_deg), model, provenance)]
+    tabs = [_engine_tab(int(window_deg), model, provenance, int(n_cylinders))]
     if training:
         tabs.append(rrb.Horizontal(
             rrb.TimeSeriesView(name="Training curves (epoch timeline)", origin=P.TRAINING),

@@ -4,8 +4,9 @@
 
 Two hooks join other stages when they land (marked ``HOOK`` below):
 
-* processing: ``crankpress.process.pipeline.process_blocks_live(blocks, calibration=None)``,
-  expected to consume raw blocks lazily and yield derived blocks (Kinematics,
+* processing: ``crankpress.process.pipeline.process_blocks_live(blocks, config)`` (config
+  ``PipelineConfig.from_metadata(metadata, calibration=...)``) consumes raw blocks lazily
+  and yields derived blocks (Kinematics,
   CylinderPressure, MergedPressure, CycleMetrics). Used when the file has no
   ``/derived/...`` topics of its own (or ``reprocess=True``).
 * model: ``crankpress.model.predict.reconstruct(model_path, derived_blocks)``, expected to
@@ -105,7 +106,9 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
         blocks = (b for _, _, b in recording.iter_messages(wanted))
         derived = []
         if run_pipeline:
-            for block in live(_tee(blocks, listen, summary), calibration=calibration):
+            config = _optional("crankpress.process.pipeline", "PipelineConfig").from_metadata(
+                recording.metadata, calibration=calibration)
+            for block in live(_tee(blocks, listen, summary), config):
                 listen(block)
                 derived.append(block)
         else:

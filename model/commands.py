@@ -1,0 +1,190 @@
+"""Command-line front ends of the model stage: train, evaluate, predict."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .workflow import INPUTS
+
+PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
+              "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
+
+
+def _inputs(text: str) -> tuple:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in INPUTS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"inputs must be a comma list of {', '.join(INPUTS)}; got {text!r}")
+    return names
+
+
+def add_train(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train the NARX network by RAGD (and the baselines) on a processed recording",
+        description=(
+            "Train the NARX network that reconstructs the merged cylinder pressure from crank "
+            "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
+            "training). The first --train-cycles cycles form the block presented every epoch, "
+            "the next --val-cycles choose the best epoch (closed loop), and the remaining, "
+            "unseen cycles score the model beside three baselines: teacher-forced training of "
+            "the same network, the physical inverse of the torque equation and the training "
+            "set's average cycle. Writes MODEL.json/.npz (+ baselines and curves), plain data."
+        ),
+        epilog=(
+            "examples:\n"
+            "  crankpress train recordings/nominal_processed.mcap -o models/va\n"
+            "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", type=Path, help="processed recording (from `crankpress process`)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="model stem (writes STEM.json, STEM.npz, ...)")
+    p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
+                   help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
+                        "(synthesised from measured pressure); default alpha,omega")
+    p.add_argument("--hidden", type=int, default=24, help="hidden neurons (default 24)")
+    p.add_argument("--input-delay", type=int, default=6, help="input delays d (default 6)")
+    p.add_argument("--output-delay", type=int, default=6, help="fed-back output delays l (default 6)")
+    p.add_argument("--epochs", type=int, default=500, help="epochs (default 500)")
+    p.add_argument("--train-cycles", type=int, default=10, help="cycles per epoch block (default 10)")
+    p.add_argument("--val-cycles", type=int, default=40, help="validation cycles for epoch selection (default 40)")
+    p.add_argument("--mu", type=float, default=10.0, help="RAGD normalisation constant mu (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
+    p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train)
+
+
+def _progress_bar(total: int, quiet: bool):
+    from tqdm import tqdm
+
+    bars = {}
+
+    def progress(method, epoch, train_rmse, val_rmse):
+        bar = bars.get(method)
+        if bar is None:
+            bar = bars[method] = tqdm(total=total, desc=f"{method:>14}", unit="epoch", disable=quiet)
+        bar.update(1)
+        bar.set_postfix(train_rmse_bar=f"{train_rmse:.3f}", val_rmse_bar=f"{val_rmse:.3f}")
+        if epoch == total:
+            bar.close()
+
+    return progress
+
+
+def run_train(args) -> int:
+    from ..process.dataset import load_cycles
+    from .evaluate import format_table
+    from .narx import NarxConfig
+    from .ragd import RagdConfig
+    from .workflow import INPUTS, Split, cycle_theta0_deg, evaluate, save_bundle, train_bundle
+
+    if args.output.with_suffix(".json").exists():
+        raise FileExistsError(f"{args.output.with_suffix('.json')} exists; choose another -o stem")
+    cs = load_cycles(args.file)
+    split = Split.sequential(len(cs), args.train_cycles, args.val_cycles)
+    narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
+                      n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
+    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=args.train_cycles, mu_v=args.mu, mu_w=args.mu,
+                      seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
+    prov = {"recording": args.file.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
+            "test_point": cs.metadata.get("test_point", {})}
+    print(f"{args.file}: {len(cs)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
+          f"testing on {len(split.test)} unseen cycles; inputs {', '.join(args.inputs)}")
+    bundle = train_bundle(cs, args.inputs, split, narx=narx, ragd=ragd, baselines=not args.no_baselines,
+                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    path = save_bundle(args.output, bundle)
+    summaries, _ = evaluate(bundle, cs, split.test)
+    print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs})")
+    print(f"unseen cycles ({len(split.test)}):")
+    print(format_table(summaries, "text"))
+    print(PAPER_NOTE)
+    return 0
+
+
+def add_evaluate(sub) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score a trained model and its baselines on a processed recording",
+        description=(
+            "Reconstruct the pressure of every cycle of a processed recording closed loop and "
+            "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
+            "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
+            "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
+            "Pmax over cycles. On the recording the model was trained on, only the unseen "
+            "(test) cycles are scored."
+        ),
+        epilog="example:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("model", type=Path, help="model JSON (from `crankpress train`)")
+    p.add_argument("file", type=Path, help="processed recording")
+    p.add_argument("--markdown", action="store_true", help="print the table as markdown")
+    p.set_defaults(func=run_evaluate)
+
+
+def scored_index(bundle, cs):
+    """Indices of the cycles to score: all, or only unseen ones on the training recording."""
+    import numpy as np
+
+    prov = bundle.provenance
+    same = prov.get("recording_source_sha256") and prov.get("recording_source_sha256") == \
+        cs.metadata.get("provenance", {}).get("source_sha256")
+    if not same:
+        return np.arange(len(cs)), "all"
+    seen = set(prov.get("train_cycles", [])) | set(prov.get("val_cycles", []))
+    return np.array([i for i, c in enumerate(cs.cycles) if int(c) not in seen]), "unseen"
+
+
+def run_evaluate(args) -> int:
+    from ..process.dataset import load_cycles
+    from .evaluate import format_table
+    from .workflow import evaluate, load_bundle
+
+    bundle = load_bundle(args.model)
+    cs = load_cycles(args.file)
+    index, which = scored_index(bundle, cs)
+    summaries, _ = evaluate(bundle, cs, index)
+    tp = cs.metadata.get("test_point", {})
+    print(f"{args.model.name} on {args.file.name} ({tp.get('speed_rpm', '?')} rpm, {tp.get('load_nm', '?')} Nm): "
+          f"{len(index)} {which} cycles")
+    print(format_table(summaries, "markdown" if args.markdown else "text"))
+    print(PAPER_NOTE)
+    return 0
+
+
+def add_predict(sub) -> None:
+    p = sub.add_parser(
+        "predict",
+        help="write the reconstructed pressure and its cycle metrics into a derived MCAP",
+        description=(
+            "Run a trained model closed loop over a processed recording and write a new MCAP "
+            "with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
+            "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones."
+        ),
+        epilog="example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap -o recordings/nominal_pred.mcap",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("model", type=Path, help="model JSON")
+    p.add_argument("file", type=Path, help="processed recording")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output MCAP")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.set_defaults(func=run_predict)
+
+
+def run_predict(args) -> int:
+    from .predict import write_predictions
+
+    n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite)
+    print(f"wrote {args.output}: reconstructed pressure of {n} cycles")
+    return 0
+
+
+COMMANDS = (add_train, add_evaluate, add_predict)
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use the crankpress command")

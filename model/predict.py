@@ -1,0 +1,53 @@
+"""Write a model's reconstructed pressure into a derived recording (``crankpress predict``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..acquire import blocks as B
+from ..acquire.recorder import Recorder
+from ..conventions import FIRING_TDC_DEG
+from .evaluate import cycle_metrics
+from .workflow import cycle_theta0_deg, load_bundle, predictions
+
+PREDICTED_MERGED_TOPIC = "/model/merged"
+PREDICTED_CYCLES_TOPIC = "/model/cycles"
+
+
+def predicted_blocks(bundle, cs, method: str = "RAGD"):
+    """Blocks of the reconstruction: MergedPressure per cycle and CycleMetrics per cylinder.
+
+    Yields ``(topic, block)``; the measured merged trace is written beside it.
+    """
+    pred = predictions(bundle, cs)[method]
+    m = cycle_metrics(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    nan = float("nan")
+    for i, k in enumerate(cs.cycles):
+        t0 = float(cs.time_s[i])
+        theta0 = float(cs.theta_deg[i, 0])
+        yield PREDICTED_MERGED_TOPIC, B.MergedPressure(int(k), theta0, cs.step_deg, pred[i].astype(np.float64), t0)
+        yield "/derived/merged", B.MergedPressure(int(k), theta0, cs.step_deg, cs.merged_bar[i], t0)
+        for c in range(m.pmax_pred_bar.shape[1]):
+            tdc = 720.0 * round((theta0 + 120.0) / 720.0) + FIRING_TDC_DEG[c]
+            yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
+                int(k), c + 1, tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
+                nan, nan, nan, nan, nan, nan, t0, method)
+
+
+def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False) -> int:
+    """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count."""
+    from ..process.dataset import load_cycles
+
+    bundle = load_bundle(model_path)
+    cs = load_cycles(processed_path)
+    meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
+    meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
+                          "inputs": list(bundle.inputs), "best_epoch": bundle.ragd.info.get("best_epoch"),
+                          "crankpress": __version__}
+    with Recorder(out_path, meta, overwrite=overwrite) as rec:
+        for topic, block in predicted_blocks(bundle, cs):
+            rec.write(block, topic)
+    return len(cs)

@@ -1,0 +1,67 @@
+"""`crankpress train / evaluate / predict` on a small processed simulated recording."""
+
+import json
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.reader import open_recording
+from crankpress.acquire.record import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.model.workflow import evaluate, load_bundle
+from crankpress.process.dataset import load_cycles
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    d = tmp_path_factory.mktemp("model")
+    record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
+    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=40, seed=6), d / "run.mcap", progress=False)
+    assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
+    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "p.mcap"), "-q"]) == 0
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--val-cycles", "10",
+                 "--inputs", "alpha_synth", "-q"]) == 0
+    return d
+
+
+def test_model_files_are_plain_data(trained):
+    doc = json.loads((trained / "m.json").read_text())
+    assert doc["provenance"]["recording"] == "p.mcap"
+    assert len(doc["provenance"]["train_cycles"]) == 10 and len(doc["provenance"]["val_cycles"]) == 10
+    with np.load(trained / "m.npz", allow_pickle=False) as z:
+        assert set(z.files) == {"W", "V"}
+    curves = json.loads((trained / "m.curves.json").read_text())
+    assert len(curves["RAGD"]["val_rmse_bar"]) == 15 and 1 <= curves["ragd_best_epoch"] <= 15
+    assert (trained / "m.baselines.json").exists() and (trained / "m.teacher_forced.npz").exists()
+
+
+def test_evaluate_scores_only_unseen_cycles(trained, capsys):
+    assert main(["evaluate", str(trained / "m.json"), str(trained / "p.mcap")]) == 0
+    out = capsys.readouterr().out
+    cs = load_cycles(trained / "p.mcap")
+    assert f"{len(cs) - 20} unseen cycles" in out
+    for method in ("RAGD", "teacher forced", "physical inverse", "average cycle"):
+        assert method in out
+    summaries, _ = evaluate(load_bundle(trained / "m.json"), cs)
+    assert summaries["average cycle"]["pmax_err_pct"]["mean_abs"] > 2  # it carries no cycle information
+
+
+def test_predict_writes_reconstruction(trained):
+    out = trained / "pred.mcap"
+    assert main(["predict", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out)]) == 0
+    rec = open_recording(out)
+    pred = rec.blocks("/model/merged")
+    meas = rec.blocks("/derived/merged")
+    cs = load_cycles(trained / "p.mcap")
+    assert len(pred) == len(meas) == len(cs)
+    assert np.array_equal(meas[0].pressure_bar, cs.merged_bar[0])
+    cycles = rec.blocks("/model/cycles")
+    assert len(cycles) == 3 * len(cs) and cycles[0].source == "RAGD"
+    assert abs(pred[0].time_s - cs.time_s[0]) < 1e-12
+    assert rec.metadata["prediction"]["model"] == "m.json"
+
+
+def test_train_refuses_existing_model(trained, capsys):
+    assert main(["train", str(trained / "p.mcap"), "-o", str(trained / "m"), "--epochs", "1", "-q"]) == 2
+    assert "exists" in capsys.readouterr().err

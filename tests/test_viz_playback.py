@@ -1,0 +1,60 @@
+"""viz: `crankpress view FILE.mcap -o FILE.rrd` on a simulated recording."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from crankpress.acquire.reader import open_recording  # noqa: E402
+from crankpress.acquire.record import record  # noqa: E402
+from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
+from crankpress.cli import main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("view") / "sim.mcap"
+    record(SimTestBed(cycles=3, seed=4), path, progress=False)
+    return path
+
+
+def test_view_writes_raw_topics(recording, tmp_path, capsys):
+    out = tmp_path / "view.rrd"
+    assert main(["view", str(recording), "-o", str(out), "--adc-stride", "5"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    res = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify", str(out)],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    paths, adc = set(), []
+    for chunk in RrdReader(out).stream():
+        paths.add(chunk.entity_path)
+        if chunk.entity_path == "/raw/adc/p_cyl3_bar" and not chunk.is_static:
+            adc += [v[0] for v in chunk.to_record_batch().column("Scalars:scalars").to_pylist()]
+    assert {"/raw/encoder/deg/period_ticks", "/raw/encoder/rev/period_ticks", "/raw/adc/p_man_bar",
+            "/testbed/setpoint/speed_rpm", "/provenance"} <= paths
+    assert not any(p.startswith("/truth") for p in paths)
+    from crankpress.acquire.blocks import Kinematics
+    from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+
+    rec = open_recording(recording)
+    raw = (b for t, _, b in rec.iter_messages() if not t.startswith("/truth"))
+    kin = [b for b in process_blocks_live(raw, PipelineConfig.from_metadata(rec.metadata)) if isinstance(b, Kinematics)]
+    logged = [v[0] for c in RrdReader(out).stream() if c.entity_path == "/kinematics/omega_rad_s" and not c.is_static
+              for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
+    np.testing.assert_array_equal(logged, np.concatenate([b.omega_rad_s for b in kin]))
+    blocks = open_recording(recording).blocks("/raw/adc")
+    np.testing.assert_array_equal(adc, np.concatenate([b.values("p_cyl3")[::5] for b in blocks]))
+
+
+def test_view_rejects_non_rrd_output(recording, tmp_path):
+    assert main(["view", str(recording), "-o", str(tmp_path / "x.mcap")]) == 2
+
+
+def test_view_connect_to_closed_port_fails_cleanly(recording, capsys):
+    code = main(["view", str(recording), "--viewer", "connect", "rerun+http://127.0.0.1:9/proxy"])
+    assert code == 2 and "no viewer is listening" in capsys.readouterr().err
