@@ -109,8 +109,8 @@ def _poly_max(x, y, degree):
     m = degree + 1
     a = np.zeros((m, m))
     b = np.zeros(m)
+    pw = np.empty(m)
     for i in range(x.shape[0]):
-        pw = np.empty(m)
         pw[0] = 1.0
         for k in range(1, m):
             pw[k] = pw[k - 1] * x[i]
@@ -119,15 +119,19 @@ def _poly_max(x, y, degree):
             for c in range(m):
                 a[r, c] += pw[r] * pw[c]
     coef = np.linalg.solve(a, b)  # ascending powers
-    best_u, best_v = 0.0, -np.inf
-    for j in range(-1000, 1001):
-        u = j / 1000.0
+    # dense search: evaluate every point first (independent, vectorises), then the argmax
+    vals = np.empty(2001)
+    for j in range(2001):
+        u = (j - 1000) / 1000.0
         v = 0.0
         for k in range(m - 1, -1, -1):
             v = v * u + coef[k]
-        if v > best_v:
-            best_u, best_v = u, v
-    u = best_u
+        vals[j] = v
+    best_j, best_v = 0, -np.inf
+    for j in range(2001):
+        if vals[j] > best_v:
+            best_j, best_v = j, vals[j]
+    u = (best_j - 1000) / 1000.0 if best_v > -np.inf else 0.0
     for _ in range(8):  # Newton on p'(u) = 0
         d1, d2 = 0.0, 0.0
         for k in range(m - 1, 0, -1):
@@ -166,35 +170,52 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_w
     pmax, u = _poly_max(x, p_bar[lo:hi], degree)
     out[0] = pmax
     out[1] = theta0 + step * i + u * half_width
-    net = 0.0
-    for j in range(n - 1):
-        net += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-    gross = 0.0
-    for j in range(i_gross0, i_gross1 - 1):
-        gross += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+    # trapezoids summed in four interleaved partial sums (independent chains)
+    net0 = net1 = net2 = net3 = 0.0
+    n4 = (n - 1) // 4 * 4
+    for j in range(0, n4, 4):
+        net0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+        net1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
+        net2 += 0.5 * (p_bar[j + 2] + p_bar[j + 3]) * (vol[j + 3] - vol[j + 2])
+        net3 += 0.5 * (p_bar[j + 3] + p_bar[j + 4]) * (vol[j + 4] - vol[j + 3])
+    for j in range(n4, n - 1):
+        net0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+    net = (net0 + net1) + (net2 + net3)
+    g0 = g1 = 0.0
+    j = i_gross0
+    while j + 1 < i_gross1 - 1:
+        g0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+        g1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
+        j += 2
+    if j < i_gross1 - 1:
+        g0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+    gross = g0 + g1
     out[2] = net / v_swept
     out[3] = gross / v_swept
     out[4] = (gross - net) / v_swept
     m = i_hr1 - i_hr0
     q = np.empty(m)
     q[0] = 0.0
+    inv = 1.0 / (n_poly - 1.0)
     for j in range(1, m):
         a, b = i_hr0 + j - 1, i_hr0 + j
         pm = 0.5 * (p_bar[a] + p_bar[b]) * 1.0e5
         vm = 0.5 * (vol[a] + vol[b])
-        q[j] = q[j - 1] + (n_poly * pm * (vol[b] - vol[a]) + vm * (p_bar[b] - p_bar[a]) * 1.0e5) / (n_poly - 1.0)
+        q[j] = q[j - 1] + (n_poly * pm * (vol[b] - vol[a]) + vm * (p_bar[b] - p_bar[a]) * 1.0e5) * inv
     total = q[m - 1]
     out[8] = total
     fractions = (0.1, 0.5, 0.9)
+    j_start = 1  # the fractions ascend: each first crossing is at or after the previous one
     for f in range(3):
         out[5 + f] = np.nan
         if not total > 0:
             continue
         target = fractions[f]
-        for j in range(1, m):
+        for j in range(j_start, m):
             if q[j] / total >= target:
                 x0, x1 = q[j - 1] / total, q[j] / total
                 out[5 + f] = theta0 + step * (i_hr0 + j - 1) + (target - x0) / (x1 - x0) * step
+                j_start = j
                 break
 
 
