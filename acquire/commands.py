@@ -72,6 +72,9 @@ def add_record(sub) -> None:
                    help="stop when no frame arrived for this long, s (default 2)")
     g.add_argument("--daq-config", type=Path, help="NI-DAQmx task configuration (TOML, docs/importing.md)")
     add_layout_arguments(p)
+    from ..viz.commands import add_viewer_argument
+
+    add_viewer_argument(p)
     p.set_defaults(func=run_record)
 
 
@@ -100,9 +103,15 @@ def run_record(args) -> int:
         print(f"error: {out} exists; crankpress never overwrites a recording "
               "(choose another -o name, or pass --overwrite)", file=sys.stderr)
         return 2
+    from ..viz.commands import block_listener, open_job_viewer
+
     source = _make_source(args)
+    viewer = open_job_viewer(args, out.name, raw=True)
     with source:
-        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet)
+        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet,
+                         listeners=block_listener(viewer, adc_stride=10))
+    if viewer is not None:
+        viewer.close()
     size = out.stat().st_size
     print(f"\nrecorded {out}")
     print(f"  {summary.duration_s:.2f} s of data, {summary.messages} messages, "

@@ -55,6 +55,9 @@ def add_train(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from ..viz.commands import add_viewer_argument
+
+    add_viewer_argument(p)
     p.set_defaults(func=run_train)
 
 
@@ -99,11 +102,32 @@ def run_train(args) -> int:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     path = save_bundle(args.output, bundle)
     summaries, _ = evaluate(bundle, cs, split.test)
+    show_training(args, bundle, cs, split.test, path.stem)
     print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs})")
     print(f"unseen cycles ({len(split.test)}):")
     print(format_table(summaries, "text"))
     print(PAPER_NOTE)
     return 0
+
+
+def show_training(args, bundle, cs, index, name: str) -> None:
+    """Training curves and the test cycles' reconstruction in the viewer (if one is asked for)."""
+    import numpy as np
+
+    from ..viz.commands import open_job_viewer
+
+    viewer = open_job_viewer(args, name, model=True, training=True)
+    if viewer is None:
+        return
+    from ..viz.log_model import log_reconstruction, log_training
+    from .predict import reconstruction_arrays
+
+    curves = bundle.curves["RAGD"]
+    epochs = np.arange(1, len(curves["val_rmse_bar"]) + 1)
+    viewer.call(log_training, epochs, np.square(curves["train_rmse_bar"]), np.square(curves["val_rmse_bar"]),
+                bundle.curves["ragd_best_epoch"])
+    viewer.call(log_reconstruction, **reconstruction_arrays(bundle, cs, index=index))
+    viewer.close()
 
 
 def add_evaluate(sub) -> None:
@@ -173,13 +197,27 @@ def add_predict(sub) -> None:
     p.add_argument("file", type=Path, help="processed recording")
     p.add_argument("-o", "--output", type=Path, required=True, help="output MCAP")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    from ..viz.commands import add_viewer_argument
+
+    add_viewer_argument(p)
     p.set_defaults(func=run_predict)
 
 
 def run_predict(args) -> int:
     from .predict import write_predictions
 
+    from ..viz.commands import open_job_viewer
+
     n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite)
+    viewer = open_job_viewer(args, args.output.name, model=True)
+    if viewer is not None:
+        from ..process.dataset import load_cycles
+        from ..viz.log_model import log_reconstruction
+        from .predict import reconstruction_arrays
+        from .workflow import load_bundle
+
+        viewer.call(log_reconstruction, **reconstruction_arrays(load_bundle(args.model), load_cycles(args.file)))
+        viewer.close()
     print(f"wrote {args.output}: reconstructed pressure of {n} cycles")
     return 0
 

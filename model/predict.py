@@ -51,3 +51,25 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
         for topic, block in predicted_blocks(bundle, cs):
             rec.write(block, topic)
     return len(cs)
+
+
+def reconstruct(model_path, derived_blocks, method: str = "RAGD") -> dict:
+    """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for derived blocks.
+
+    Per-cycle errors are the mean over the cylinders of that cycle.
+    """
+    from ..process.dataset import cycle_set
+
+    bundle = load_bundle(model_path)
+    return reconstruction_arrays(bundle, cycle_set(derived_blocks), method)
+
+
+def reconstruction_arrays(bundle, cs, method: str = "RAGD", index=None) -> dict:
+    """Target and reconstructed traces of a CycleSet (cycles at ``index``), for the viewer."""
+    sel = np.arange(len(cs)) if index is None else np.asarray(index)
+    pred = predictions(bundle, cs)[method][sel]
+    target = cs.merged_bar[sel]
+    m = cycle_metrics(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    return {"theta_deg": cs.theta_deg[0] - 720.0 * cs.cycles[0], "target_bar": target, "predicted_bar": pred,
+            "pmax_err_pct": np.nanmean(m.pmax_err_pct, axis=1), "angle_err_deg": np.nanmean(m.theta_err_deg, axis=1),
+            "cycles": cs.cycles[sel]}

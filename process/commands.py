@@ -81,6 +81,9 @@ def add_process(sub) -> None:
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default 1)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from ..viz.commands import add_viewer_argument
+
+    add_viewer_argument(p)
     p.set_defaults(func=run_process)
 
 
@@ -92,8 +95,13 @@ def run_process(args) -> int:
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
-    summary = process_recording(args.file, out, calibration=cal, step_deg=args.step,
-                                overwrite=args.overwrite, progress=not args.quiet)
+    from ..viz.commands import block_listener, open_job_viewer
+
+    viewer = open_job_viewer(args, out.name)
+    summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
+                                progress=not args.quiet, listeners=block_listener(viewer, batch_s=10.0))
+    if viewer is not None:
+        viewer.close()
     print(format_summary(summary))
     return 0
 

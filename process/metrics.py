@@ -105,34 +105,39 @@ def _volume_table(geometry: EngineGeometry, theta0_deg: float, step_deg: float, 
 @numba.njit(cache=True)
 def _poly_max(x, y, degree):
     """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
-    nearest a stationary point (dense search, then Newton on the derivative)."""
+    nearest a stationary point (grid search at 0.01, then Newton on the derivative)."""
     m = degree + 1
-    a = np.zeros((m, m))
+    # normal equations from the power sums: a[r, c] = sum x^(r+c), b[r] = sum x^r y
+    sx = np.zeros(2 * m - 1)
     b = np.zeros(m)
-    pw = np.empty(m)
     for i in range(x.shape[0]):
-        pw[0] = 1.0
-        for k in range(1, m):
-            pw[k] = pw[k - 1] * x[i]
-        for r in range(m):
-            b[r] += pw[r] * y[i]
-            for c in range(m):
-                a[r, c] += pw[r] * pw[c]
+        xi, yi = x[i], y[i]
+        pw = 1.0
+        for k in range(2 * m - 1):
+            sx[k] += pw
+            if k < m:
+                b[k] += pw * yi
+            pw *= xi
+    a = np.empty((m, m))
+    for r in range(m):
+        for c in range(m):
+            a[r, c] = sx[r + c]
     coef = np.linalg.solve(a, b)  # ascending powers
-    # dense search: evaluate every point first (independent, vectorises), then the argmax
-    vals = np.empty(2001)
-    for j in range(2001):
-        u = (j - 1000) / 1000.0
+    # coarse search (step 0.01), then Newton: the nearest stationary point of the maximum
+    n_grid = 201
+    vals = np.empty(n_grid)
+    for j in range(n_grid):
+        u = (j - 100) / 100.0
         v = 0.0
         for k in range(m - 1, -1, -1):
             v = v * u + coef[k]
         vals[j] = v
-    best_j, best_v = 0, -np.inf
-    for j in range(2001):
+    best_j, best_v = 100, -np.inf
+    for j in range(n_grid):
         if vals[j] > best_v:
             best_j, best_v = j, vals[j]
-    u = (best_j - 1000) / 1000.0 if best_v > -np.inf else 0.0
-    for _ in range(8):  # Newton on p'(u) = 0
+    u = (best_j - 100) / 100.0
+    for _ in range(12):  # Newton on p'(u) = 0
         d1, d2 = 0.0, 0.0
         for k in range(m - 1, 0, -1):
             d1 = d1 * u + k * coef[k]

@@ -46,6 +46,32 @@ def viewer_from_args(args, *, blueprint=None, recording_name: str | None = None)
                        recording_name=recording_name)
 
 
+def open_job_viewer(args, recording_name: str, **blueprint_options):
+    """The live viewer of a job (record, process, train, ...), or None for ``--viewer none``.
+
+    ``None`` means rerun is not even imported. Otherwise a :class:`~crankpress.viz.stream.Viewer`
+    that never raises (a failure is reported once and the job goes on).
+    """
+    spec = viewer_spec_from_args(args)
+    if spec.mode == "none":
+        return None
+    from .blueprint import build_blueprint
+    from .stream import open_viewer
+
+    warn = lambda msg: print(f"warning: viewer: {msg}", file=sys.stderr)  # noqa: E731
+    return open_viewer(spec, blueprint=build_blueprint(**blueprint_options), recording_name=recording_name,
+                       warn=warn)
+
+
+def block_listener(viewer, **logger_options):
+    """A listener logging blocks to ``viewer`` in bulk (list with zero or one element)."""
+    if viewer is None:
+        return []
+    from .log_blocks import BlockLogger
+
+    return [viewer.listener(lambda rec: BlockLogger(rec, **logger_options))]
+
+
 def add_view(sub) -> None:
     p = sub.add_parser(
         "view",
