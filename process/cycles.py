@@ -128,33 +128,74 @@ class CyclesOut:
 
 @dataclass(frozen=True)
 class _Buf:
-    """Trigger-frame samples of one grid, NaN where nothing was delivered."""
+    """Trigger-frame samples of one grid, NaN where nothing was delivered.
+
+    Rows ``first .. end - 1`` are ``store[first - store_first:][:length]``. ``store`` is
+    append-only and may be shared with earlier states: ``written[0]`` (shared with them)
+    counts its rows in use, and a state appends in place only when its own data end at
+    that mark, i.e. no other state has appended there (otherwise it copies). A state's
+    rows are therefore never changed after it was made: the stage stays pure, and
+    appending costs O(new rows) instead of a copy of the whole buffer.
+    """
 
     step_deg: float
     first: int = 0
-    values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    length: int = 0
+    store_first: int = 0
+    store: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    store_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    written: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))
 
     @property
     def end(self) -> int:
-        return self.first + self.values.shape[0]
+        return self.first + self.length
+
+    @property
+    def values(self) -> np.ndarray:
+        r = self.first - self.store_first
+        return self.store[r:r + self.length]
+
+    @property
+    def t_s(self) -> np.ndarray:
+        r = self.first - self.store_first
+        return self.store_t[r:r + self.length]
 
 
 def _put(buf: _Buf, tr: AngleTrace) -> _Buf:
     vals, t = tr.values_bar, tr.t_s
-    if buf.values.shape[0] == 0:
-        return evolve(buf, first=tr.first_index, values=vals, t_s=t)
-    gap = tr.first_index - buf.end
-    if gap < 0:
-        raise ValueError(f"pressure grid index {tr.first_index} repeats (buffer ends at {buf.end})")
-    pad = np.full((gap, vals.shape[1]), np.nan)
-    return evolve(buf, values=np.concatenate((buf.values, pad, vals)),
-                   t_s=np.concatenate((buf.t_s, np.full(gap, np.nan), t)))
+    n = vals.shape[0]
+    if buf.length == 0:
+        first, gap = tr.first_index, 0
+    else:
+        first, gap = buf.first, tr.first_index - buf.end
+        if gap < 0:
+            raise ValueError(f"pressure grid index {tr.first_index} repeats (buffer ends at {buf.end})")
+    add = gap + n
+    row_end = buf.end - buf.store_first  # row of store after this state's data
+    if (buf.length and buf.written[0] == row_end and row_end + add <= buf.store.shape[0]
+            and buf.store.shape[1] == vals.shape[1]):
+        store, store_t, written, store_first = buf.store, buf.store_t, buf.written, buf.store_first
+    else:  # a new store holding the live rows, with room to grow
+        live = buf.length if buf.length else 0
+        cap = max(2 * (live + add), 4096)
+        store = np.empty((cap, vals.shape[1]))
+        store_t = np.empty(cap)
+        if live:
+            r = buf.first - buf.store_first
+            store[:live] = buf.store[r:r + live]
+            store_t[:live] = buf.store_t[r:r + live]
+        written, store_first, row_end = np.array([live], np.int64), first, live
+    store[row_end:row_end + gap] = np.nan
+    store_t[row_end:row_end + gap] = np.nan
+    store[row_end + gap:row_end + add] = vals
+    store_t[row_end + gap:row_end + add] = t
+    written[0] = row_end + add
+    return _Buf(buf.step_deg, first, row_end + add - (first - store_first), store_first, store, store_t, written)
 
 
 def _trim(buf: _Buf, first: int) -> _Buf:
-    k = min(max(first - buf.first, 0), buf.values.shape[0])
-    return evolve(buf, first=buf.first + k, values=buf.values[k:], t_s=buf.t_s[k:])
+    k = min(max(first - buf.first, 0), buf.length)
+    return evolve(buf, first=buf.first + k, length=buf.length - k)
 
 
 @dataclass(frozen=True)
@@ -246,7 +287,7 @@ def _window_mean(buf: _Buf, col: int, a_deg: float, b_deg: float):
     ia, ib = int(round(a_deg / buf.step_deg)), int(round(b_deg / buf.step_deg)) + 1
     if ia < buf.first or ib > buf.end:
         return None
-    m = _column_mean(buf.values, col, ia - buf.first, ib - buf.first)
+    m = _column_mean(buf.store, col, ia - buf.store_first, ib - buf.store_first)
     return None if m != m else float(m)
 
 
@@ -316,7 +357,7 @@ def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_
     ks = range(k0, k1 + 1)
     n = ib - ia
     theta, p = np.empty(n), np.empty(n)
-    r0 = ia - buf.first
+    r0 = ia - buf.store_first
     # (the knots of a cycle that is ready are covered, so evaluating them before the hole
     # check caches the same values as evaluating them later)
     vals = [_knot(state, knots, c, k) for k in ks]
@@ -326,12 +367,12 @@ def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_
         xp = np.array([_bdc_deg(state, c, k) for k in ks])
     else:
         fp = xp = np.zeros(1)
-    bad = _peg_kernel(buf.values, c, r0, n, ia + shift, s, xp, fp, theta, p)
+    bad = _peg_kernel(buf.store, c, r0, n, ia + shift, s, xp, fp, theta, p)
     if bad >= 0:
         return f"cylinder {c + 1} at {(ia + bad + shift) * s:.1f} deg is not covered (flagged revolution)"
     if knot_reason is not None:
         return knot_reason
-    return theta, buf.t_s[r0:r0 + n], p, fp
+    return theta, buf.store_t[r0:r0 + n], p, fp
 
 
 def _covered_to(state: CyclesState) -> float:
@@ -449,11 +490,11 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
     for tr in pressure.grid:
         grid = _put(grid, tr)
     state = evolve(state, fine=fine, grid=grid)
-    if fine.values.shape[0] and fine.values.shape[1] != state.n_cylinders + 1:
-        raise ValueError(f"pressure traces have {fine.values.shape[1]} channels, expected "
+    if fine.length and fine.store.shape[1] != state.n_cylinders + 1:
+        raise ValueError(f"pressure traces have {fine.store.shape[1]} channels, expected "
                          f"{state.n_cylinders} cylinders + manifold")
     if not state.next_k:
-        if fine.values.shape[0] == 0:
+        if fine.length == 0:
             return state, CyclesOut()
         phase = state.phase_deg if state.phase_deg is not None else _detect_phase(state)
         if phase is None:

@@ -104,7 +104,10 @@ def process_recording(src, dst, *, calibration: EncoderCalibration | None = None
             bar.update(target - shown[0])
             shown[0] = target
 
-    with Recorder(dst, metadata, attachments, overwrite=overwrite) as out:
+    if dst.exists() and not overwrite:
+        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
+    partial = dst.with_name(dst.name + ".partial")  # renamed when complete: no half-processed output
+    with Recorder(partial, metadata, attachments, overwrite=True) as out:
         def sink(d):
             out.write(d)
             name = type(d).__name__
@@ -117,7 +120,13 @@ def process_recording(src, dst, *, calibration: EncoderCalibration | None = None
                 summary.imep_net_bar.append(d.imep_net_bar)
 
         blocks = (b for _, _, b in rec.iter_messages(RAW_TOPICS))
-        run_pipeline(blocks, config, sinks=(sink, *listeners), on_block=on_block)
+        try:
+            run_pipeline(blocks, config, sinks=(sink, *listeners), on_block=on_block)
+        except BaseException:
+            out.close()
+            partial.unlink(missing_ok=True)
+            raise
+    partial.replace(dst)
     bar.update(bar.total - shown[0])
     bar.close()
     summary.wall_s = time.perf_counter() - start
