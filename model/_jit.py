@@ -3,7 +3,9 @@
 Every kernel of :mod:`crankpress.model` is compiled with :data:`JIT_OPTIONS`. The
 fast-math subset allows re-association and contraction (so LLVM may vectorise the
 dot products with FMA) but keeps NaN/Inf semantics, so the finiteness checks of the
-trainer still work. The results are deterministic for a given machine: the same
+trainer still work. ``error_model="numpy"``: a float division by zero gives inf/nan
+instead of raising, so numba emits no zero-divisor branch and the logistic loops can be
+vectorised. The results are deterministic for a given machine: the same
 code path runs for every sample, whether a record is processed whole or in blocks.
 """
 
@@ -11,16 +13,27 @@ from __future__ import annotations
 
 import numba
 
-__all__ = ["JIT_OPTIONS", "njit"]
+__all__ = ["JIT_OPTIONS", "njit", "njit_inline"]
 
 #: Options shared by every ``@njit`` kernel of the model stage.
 JIT_OPTIONS = {
     "cache": True,
     "nogil": True,
     "fastmath": {"reassoc", "contract", "nsz", "arcp"},
+    "error_model": "numpy",
 }
 
 
 def njit(func):
     """``numba.njit`` with :data:`JIT_OPTIONS` (``cache=True``)."""
     return numba.njit(**JIT_OPTIONS)(func)
+
+
+def njit_inline(func):
+    """:func:`njit` inlined into its callers at the numba IR level (``inline="always"``).
+
+    For the small helpers called in the per-sample loops: numba compiles every function
+    into its own module, so LLVM cannot inline across them; an un-inlined call costs an
+    argument marshalling of every array and stops the caller's loops from vectorising.
+    """
+    return numba.njit(inline="always", **JIT_OPTIONS)(func)

@@ -5,7 +5,7 @@ and :mod:`crankpress.model.baselines`. Notation (method.md section 7): ``x`` reg
 ``h`` hidden activations, ``hp = h (1 - h)`` their slopes, ``c_k = sum_j V_j hp_j
 W[j, fb + k - 1]`` the sensitivity of ``y(t)`` to ``y(t-k)``; ``DV``, ``DW`` ring buffers
 of the last ``l`` total derivatives ``dy/dV``, ``dy/dW``; ``pos`` the ring slot of
-``y(t-1)``.
+``y(t-1)``. Internally the W ring is used flattened, ``DW2 = DW.reshape(l + 1, n m)``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from crankpress.model._jit import njit
+from crankpress.model._jit import njit, njit_inline
 from crankpress.model.narx import _forward, _push_inputs, _push_output
 
 # indices into the float hyperparameter vector ``hyp``
@@ -25,7 +25,7 @@ S_SSE, S_N_UPDATES, S_N_RTRL_V, S_N_RTRL_W, S_MAX_JAC, S_N_CLIPPED = range(6)
 N_STATS = 6
 
 
-@njit
+@njit_inline
 def _feedback_sensitivity(WT, V, hp, a, fb, l_fb, c):
     """``a[j] = V_j hp_j`` and ``c[k-1] = dy(t)/dy(t-k)`` at fixed weights."""
     m = WT.shape[1]
@@ -38,25 +38,30 @@ def _feedback_sensitivity(WT, V, hp, a, fb, l_fb, c):
         c[k] = acc
 
 
-@njit
-def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc):
+@njit_inline
+def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G):
     """Total derivatives of ``y(t)`` into the ring slot after ``pos``.
 
     ``dy/dtheta = direct + sum_k c_k dy(t-k)/dtheta`` with ``direct = [1, h]`` for V and
     ``a_j x_q`` for W (``WT`` layout (n, m)). Ring of ``l + 1`` slots; slot ``pos`` holds
-    ``y(t-1)``. Only the first ``l_fb`` sensitivities are used (0 = plain BP).
+    ``y(t-1)``. ``DW2`` is the W ring flattened to ``(l + 1, n m)`` (index ``q m + j``),
+    so the recurrence runs as a few long contiguous loops: the direct part ``G = x (x) a``
+    (flat scratch, kept for the BP update) plus the stored derivatives, three ring slots
+    per pass (one load/store of the new slot per three products). ``|direct_W|^2`` is
+    ``|a|^2 |x|^2`` (no pass). Only the first ``l_fb`` sensitivities are used (0 = BP).
 
     Returns
     -------
     new : int
         Slot now holding ``dy(t)/dtheta``.
-    dd_v, dt_v, dd_w, dt_w : float
-        ``|direct|^2`` and ``direct . total`` for V and W (after clipping).
-    tt_v, tt_w : float
-        ``|total|^2`` (after clipping).
+    dd_v, dt_v, tt_v, dd_w, dt_w, tt_w : float
+        ``|direct|^2``, ``direct . total`` and ``|total|^2`` for V and W (after clipping).
     clipped : bool
+    norm : float
+        Norm of the total derivative before clipping.
     """
     n, m = WT.shape
+    nm = n * m
     n_slots = DV.shape[0]
     new = (pos + 1) % n_slots
     # V: direct [1, h]
@@ -76,26 +81,51 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc):
         dt_v += h[j] * DV[new, j + 1]
     for i in range(m + 1):
         tt_v += DV[new, i] * DV[new, i]
-    # W: direct a_j x_q
-    dd_w = 0.0
-    dt_w = 0.0
-    tt_w = 0.0
+    # W: direct G[q m + j] = a_j x_q
+    aa = 0.0
+    for j in range(m):
+        aa += a[j] * a[j]
+    xx = 0.0
     for q in range(n):
         xq = x[q]
+        xx += xq * xq
         for j in range(m):
-            acc[j] = a[j] * xq
-        for k in range(l_fb):
-            sl = (pos - k) % n_slots
-            ck = c[k]
-            for j in range(m):
-                acc[j] += ck * DW[sl, q, j]
-        for j in range(m):
-            g = a[j] * xq
-            tot = acc[j]
-            DW[new, q, j] = tot
-            dd_w += g * g
-            dt_w += g * tot
-            tt_w += tot * tot
+            G[q * m + j] = a[j] * xq
+    dd_w = aa * xx
+    D = DW2[new]
+    if l_fb == 0:
+        for i in range(nm):
+            D[i] = G[i]
+    k = 0
+    first = True
+    while k < l_fb:
+        s0 = DW2[(pos - k) % n_slots]
+        c0 = c[k]
+        src = G if first else D
+        if k + 2 < l_fb:
+            s1 = DW2[(pos - k - 1) % n_slots]
+            s2 = DW2[(pos - k - 2) % n_slots]
+            c1, c2 = c[k + 1], c[k + 2]
+            for i in range(nm):
+                D[i] = src[i] + c0 * s0[i] + c1 * s1[i] + c2 * s2[i]
+            k += 3
+        elif k + 1 < l_fb:
+            s1 = DW2[(pos - k - 1) % n_slots]
+            c1 = c[k + 1]
+            for i in range(nm):
+                D[i] = src[i] + c0 * s0[i] + c1 * s1[i]
+            k += 2
+        else:
+            for i in range(nm):
+                D[i] = src[i] + c0 * s0[i]
+            k += 1
+        first = False
+    dt_w = 0.0
+    tt_w = 0.0
+    for i in range(nm):
+        tot = D[i]
+        dt_w += G[i] * tot
+        tt_w += tot * tot
     clipped = False
     norm = math.sqrt(tt_v + tt_w)
     if clip > 0.0 and norm > clip:
@@ -103,9 +133,8 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc):
         f = clip / norm
         for i in range(m + 1):
             DV[new, i] *= f
-        for q in range(n):
-            for j in range(m):
-                DW[new, q, j] *= f
+        for i in range(nm):
+            D[i] *= f
         dt_v *= f
         dt_w *= f
         tt_v *= f * f
@@ -135,7 +164,10 @@ def _ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
     hp = np.empty(m)
     a = np.empty(m)
     c = np.zeros(l_out)
-    acc = np.empty(m)
+    G = np.empty(n * m)
+    DW2 = DW.reshape(DW.shape[0], n * m)
+    WT2 = WT.reshape(n * m)
+    WT_sum2 = WT_sum.reshape(n * m)
     alpha_v, alpha_w = hyp[H_ALPHA_V], hyp[H_ALPHA_W]
     mu_v, mu_w = hyp[H_MU_V], hyp[H_MU_W]
     eps, dz, clip = hyp[H_EPS_SWITCH], hyp[H_DEAD_ZONE], hyp[H_JAC_CLIP]
@@ -149,7 +181,7 @@ def _ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
         stats[S_SSE] += e * e
         _feedback_sensitivity(WT, V, hp, a, fb, l_fb, c)
         pos, dd_v, dt_v, tt_v, dd_w, dt_w, tt_w, clipped, norm = _rtrl_step(
-            WT, x, h, a, c, l_fb, DV, DW, pos, clip, acc)
+            WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G)
         if norm > stats[S_MAX_JAC]:
             stats[S_MAX_JAC] = norm
         if clipped:
@@ -170,19 +202,17 @@ def _ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
                     V[j + 1] += kv * h[j]
             if rtrl_w:
                 stats[S_N_RTRL_W] += 1.0
-                for q in range(n):
-                    for j in range(m):
-                        WT[q, j] += kw * DW[pos, q, j]
-            else:
-                for q in range(n):
-                    kx = kw * x[q]
-                    for j in range(m):
-                        WT[q, j] += kx * a[j]
+            g = DW2[pos] if rtrl_w else G
+            # update and running sum in one pass
+            for i in range(n * m):
+                w = WT2[i] + kw * g[i]
+                WT2[i] = w
+                WT_sum2[i] += w
+        else:
+            for i in range(n * m):
+                WT_sum2[i] += WT2[i]
         for i in range(m + 1):
             V_sum[i] += V[i]
-        for q in range(n):
-            for j in range(m):
-                WT_sum[q, j] += WT[q, j]
         _push_output(x, ds[t] if teacher_forced else y, fb, l_out)
     pos_arr[0] = pos
 
@@ -203,7 +233,8 @@ def _closed_loop_derivatives(WT, V, us, x, DV, DW, y_out, dV_out, dWT_out):
     hp = np.empty(m)
     a = np.empty(m)
     c = np.empty(l_out)
-    acc = np.empty(m)
+    G = np.empty(n * m)
+    DW2 = DW.reshape(DW.shape[0], n * m)
     pos = 0
     for t in range(us.shape[0]):
         _push_inputs(x, us[t], n_inputs, d)
@@ -211,7 +242,7 @@ def _closed_loop_derivatives(WT, V, us, x, DV, DW, y_out, dV_out, dWT_out):
         for j in range(m):
             hp[j] = h[j] * (1.0 - h[j])
         _feedback_sensitivity(WT, V, hp, a, fb, l_out, c)
-        pos = _rtrl_step(WT, x, h, a, c, l_out, DV, DW, pos, 0.0, acc)[0]
+        pos = _rtrl_step(WT, x, h, a, c, l_out, DV, DW2, pos, 0.0, G)[0]
         dV_out[t] = DV[pos]
         dWT_out[t] = DW[pos]
         y_out[t] = y

@@ -222,7 +222,54 @@ def run_predict(args) -> int:
     return 0
 
 
-COMMANDS = (add_train, add_evaluate, add_predict)
+def add_study(sub) -> None:
+    p = sub.add_parser(
+        "study",
+        help="reproduce the paper's study on the simulated test bed and write docs/results.md",
+        description=(
+            "Record (reusing recordings already in the work folder, never overwriting them), calibrate, "
+            "process, train and score the paper's study: synthesised acceleration with 8 and 24 hidden "
+            "neurons, processed acceleration, velocity, velocity + acceleration, each trained at 1000 rpm "
+            "10 Nm and tested at 1000/10 (unseen cycles), 1000/20 and 1500/10; a multi-condition model "
+            "trained on a grid of speeds and loads and tested between them; the seed-to-seed spread of "
+            "the key rows. Every row shows RAGD beside teacher forcing, the physical inverse and the "
+            "average cycle. Writes a markdown report (and its raw numbers as JSON beside it)."
+        ),
+        epilog=(
+            "examples:\n"
+            "  crankpress study                      # the full study, ~15 min on 2 cores\n"
+            "  crankpress study --quick -o /tmp/r.md --work-dir /tmp/study   # smoke test, seconds"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("-o", "--output", type=Path, default=Path("docs/results.md"), help="report (default docs/results.md)")
+    p.add_argument("--work-dir", type=Path, default=Path("recordings/study"),
+                   help="folder of the recordings (default recordings/study; existing files are reused)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default 500)")
+    p.add_argument("--cycles", type=int, default=None, help="cycles per recorded test point (default 400)")
+    p.add_argument("--train-cycles", type=int, default=None,
+                   help="single-point training cycles, presented in rotating blocks of 10 (default 100)")
+    p.add_argument("--seeds", type=lambda t: tuple(int(x) for x in t.split(",")), default=None,
+                   help="seeds of the spread of the key rows, comma list (default 0,1,2)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes, each single-threaded (default 2)")
+    p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_study_cmd)
+
+
+def run_study_cmd(args) -> int:
+    from .study import StudySettings, run_study
+
+    kw = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
+    for name in ("epochs", "cycles", "train_cycles", "seeds"):
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
+    s = StudySettings.quick_settings(**kw) if args.quick else StudySettings(**kw)
+    run_study(s, progress=not args.quiet)
+    return 0
+
+
+COMMANDS = (add_train, add_evaluate, add_predict, add_study)
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit("use the crankpress command")

@@ -244,6 +244,18 @@ def column_mean_reference(values, col, i0, i1):
 
 
 @numba.njit(cache=True)
+def _first_at_or_above(x, i_abs, step, n, strict):
+    """Smallest j in [0, n] with ``(i_abs + j) * step >= x`` (``> x`` if ``strict``)."""
+    j = int(math.ceil(x / step)) - i_abs
+    j = min(max(j, 0), n)
+    while j > 0 and ((i_abs + j - 1) * step > x if strict else (i_abs + j - 1) * step >= x):
+        j -= 1
+    while j < n and ((i_abs + j) * step <= x if strict else (i_abs + j) * step < x):
+        j += 1
+    return j
+
+
+@numba.njit(cache=True)
 def _peg_kernel(values, col, r0, n, i_abs, step, xp, fp, theta_out, p_out):
     """Pegged window: ``p_out[j] = values[r0 + j, col] + interp(theta_j, xp, fp)`` with
     ``theta_out[j] = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending).
@@ -251,25 +263,28 @@ def _peg_kernel(values, col, r0, n, i_abs, step, xp, fp, theta_out, p_out):
     Returns the first ``j`` whose sample is NaN, or -1 when the window is complete.
     """
     m = xp.shape[0]
-    k = 0
-    for j in range(n):
-        v = values[r0 + j, col]
-        if v != v:
-            return j
+    # piecewise: x <= xp[0] -> fp[0]; xp[k] <= x < xp[k+1] -> line k; x >= xp[-1] -> fp[-1]
+    ja = _first_at_or_above(xp[0], i_abs, step, n, True)
+    for j in range(ja):
         x = (i_abs + j) * step
         theta_out[j] = x
-        if x <= xp[0]:
-            off = fp[0]
-        elif x >= xp[m - 1]:
-            off = fp[m - 1]
-        else:
-            while k < m - 2 and xp[k + 1] <= x:
-                k += 1
-            while k > 0 and xp[k] > x:
-                k -= 1
-            slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
-            off = slope * (x - xp[k]) + fp[k]
-        p_out[j] = v + off
+        p_out[j] = values[r0 + j, col] + fp[0]
+    lo = ja
+    for k in range(m - 1):
+        hi = max(lo, _first_at_or_above(xp[k + 1], i_abs, step, n, False))
+        slope, x0, f0 = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]), xp[k], fp[k]
+        for j in range(lo, hi):
+            x = (i_abs + j) * step
+            theta_out[j] = x
+            p_out[j] = values[r0 + j, col] + (slope * (x - x0) + f0)
+        lo = hi
+    for j in range(lo, n):
+        x = (i_abs + j) * step
+        theta_out[j] = x
+        p_out[j] = values[r0 + j, col] + fp[m - 1]
+    for j in range(n):  # a NaN sample (hole) propagates to its output
+        if p_out[j] != p_out[j]:
+            return j
     return -1
 
 

@@ -134,28 +134,42 @@ def _end_segment(state: KinematicsState, outputs: list) -> KinematicsState:
 
 
 def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[KinematicsState, list]:
-    """Add completed revolutions; return the new state and the CrankGrid pieces finished."""
+    """Add completed revolutions; return the new state and the CrankGrid pieces finished.
+
+    Each run of consecutive valid revolutions is handled in one go (the grid times and
+    the filters do not depend on how the nodes arrive, so this equals one revolution at
+    a time).
+    """
     outputs: list = []
     step = state.step_deg
     step_rad = math.radians(step)
-    for i in range(len(revs)):
-        r = int(revs.index[i])
-        if not revs.valid[i]:
+    index, valid = revs.index, revs.valid
+    n = len(revs)
+    i = 0
+    while i < n:
+        r = int(index[i])
+        if not valid[i]:
             state = _end_segment(state, outputs)
             state = evolve(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
+            i += 1
             continue
-        theta = 360.0 * r + state.mark_deg
-        t = revs.mark_ticks[i] / state.timebase_hz
+        j = i + 1
+        while j < n and valid[j] and index[j] == index[j - 1] + 1:
+            j += 1
+        theta = (360.0 * index[i:j, None] + state.mark_deg[None, :]).ravel()
+        t = (revs.mark_ticks[i:j] / state.timebase_hz).ravel()
+        last_r = int(index[j - 1])
+        i = j
         if r != state.last_rev + 1:  # start a new segment
             state = _end_segment(state, outputs)
             first_grid = int(math.ceil(theta[1] / step))
             state = evolve(state, segment=state.segment + 1, node_theta=theta, node_t=t, next_grid=first_grid,
                             tail_t=_empty(), tail_first=first_grid, pending_first=first_grid + 1,
                             pending_t=_empty(), pending_raw_w=_empty(), pending_raw_a=_empty(),
-                            zp_omega=state.filter_proto, zp_alpha=state.filter_proto, last_rev=r)
+                            zp_omega=state.filter_proto, zp_alpha=state.filter_proto, last_rev=last_r)
         else:
             state = evolve(state, node_theta=np.concatenate((state.node_theta, theta)),
-                            node_t=np.concatenate((state.node_t, t)), last_rev=r)
+                            node_t=np.concatenate((state.node_t, t)), last_rev=last_r)
         nodes_th, nodes_t = state.node_theta, state.node_t
         last_grid = int(math.floor(nodes_th[-2] / step - 1e-9))  # strictly below the 2nd-last node
         if last_grid < state.next_grid:

@@ -299,16 +299,26 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
 
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     theta, t, last = state.node_theta, state.node_t, state.last_rev
-    for i in range(len(revs)):
-        r = int(revs.index[i])
-        if not revs.valid[i]:
+    index, valid = revs.index, revs.valid
+    n = len(revs)
+    i = 0
+    while i < n:  # one run of consecutive valid revolutions at a time
+        r = int(index[i])
+        if not valid[i]:
             theta, t, last = _empty(), _empty(), -2  # the map breaks here
+            i += 1
             continue
+        j = i + 1
+        while j < n and valid[j] and index[j] == index[j - 1] + 1:
+            j += 1
+        th_new = (360.0 * index[i:j, None] + state.mark_deg[None, :]).ravel()
+        t_new = (revs.mark_ticks[i:j] / state.timebase_hz).ravel()
         if r != last + 1:
-            theta, t = _empty(), _empty()
-        theta = np.concatenate((theta, 360.0 * r + state.mark_deg))
-        t = np.concatenate((t, revs.mark_ticks[i] / state.timebase_hz))
-        last = r
+            theta, t = th_new, t_new
+        else:
+            theta, t = np.concatenate((theta, th_new)), np.concatenate((t, t_new))
+        last = int(index[j - 1])
+        i = j
     return evolve(state, node_theta=theta, node_t=t, last_rev=last)
 
 

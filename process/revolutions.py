@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from .state import evolve
@@ -75,8 +76,91 @@ def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
     return ""
 
 
+@numba.njit(cache=True)
+def _index_revolutions(rev, deg, ppr, glitch_ratio, start, end, n_marks, code, glitch_k, glitch_x, mark_ticks):
+    """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.
+
+    Fills row ``i`` of the outputs for every revolution whose end edge is followed by a
+    fine edge (as :func:`_check`): ``code`` 0 valid, 1 wrong count, 2 non-increasing, 3
+    glitch (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev
+    edges consumed, deg edges consumed).
+    """
+    n_rev, n_deg = rev.shape[0], deg.shape[0]
+    ir, idg, n = 0, 0, 0
+    while n_rev - ir >= 2 and n_deg - idg > 0 and deg[n_deg - 1] >= rev[ir + 1]:
+        s, e = rev[ir], rev[ir + 1]
+        lo = idg + np.searchsorted(deg[idg:], s)
+        hi = idg + np.searchsorted(deg[idg:], e)
+        m = hi - lo
+        start[n], end[n], n_marks[n], code[n] = s, e, m, 0
+        if m != ppr:
+            code[n] = 1
+        else:
+            ok = deg[lo] >= s and deg[hi - 1] < e
+            for k in range(lo + 1, hi):
+                if deg[k] - deg[k - 1] <= 0:
+                    ok = False
+                    break
+            if not ok:
+                code[n] = 2
+            else:
+                for k in range(1, m - 2):  # interval k = marks[k] -> marks[k + 1]
+                    iv = deg[lo + k + 1] - deg[lo + k]
+                    nb = deg[lo + k] - deg[lo + k - 1] + (deg[lo + k + 2] - deg[lo + k + 1])
+                    x = iv / (0.5 * nb)
+                    if x > glitch_ratio or x < 1.0 / glitch_ratio:
+                        code[n], glitch_k[n], glitch_x[n] = 3, k, x
+                        break
+            if code[n] == 0:
+                for k in range(m):
+                    mark_ticks[n, k] = deg[lo + k]
+        ir += 1
+        idg = hi
+        n += 1
+    return n, ir, idg
+
+
+def _reason(code: int, n_marks: int, ppr: int, k: int, x: float) -> str:
+    if code == 1:
+        return f"{n_marks} marks instead of {ppr}"
+    if code == 2:
+        return "non-increasing edge times"
+    if code == 3:
+        return f"counter glitch: interval mark {k}->{k + 1} is {x:.2f}x its neighbours"
+    return ""
+
+
 def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
     """Add edges of either train; return the revolutions that are now complete."""
+    rev, deg = state.rev_ticks, state.deg_ticks
+    if edges.channel == state.rev_channel:
+        rev = np.concatenate((rev, edges.ticks))
+    elif edges.channel == state.deg_channel:
+        deg = np.concatenate((deg, edges.ticks))
+    else:
+        raise ValueError(f"unexpected pulse train {edges.channel!r} (want {state.rev_channel!r} or {state.deg_channel!r})")
+    ppr = state.ppr
+    cap = max(rev.shape[0] - 1, 0)
+    rev = np.ascontiguousarray(rev, dtype=np.int64)
+    deg = np.ascontiguousarray(deg, dtype=np.int64)
+    start, end, n_marks = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    code, glitch_k, glitch_x = np.empty(cap, np.int64), np.zeros(cap, np.int64), np.zeros(cap)
+    mark_ticks = np.full((cap, ppr), -1, dtype=np.int64)
+    n, used_rev, used_deg = _index_revolutions(rev, deg, ppr, GLITCH_RATIO, start, end, n_marks, code,
+                                               glitch_k, glitch_x, mark_ticks)
+    index = np.arange(state.next_index, state.next_index + n, dtype=np.int64)
+    code = code[:n]
+    reasons = tuple((int(index[i]), _reason(int(code[i]), int(n_marks[i]), ppr, int(glitch_k[i]), float(glitch_x[i])))
+                    for i in np.nonzero(code)[0])
+    out = Revolutions(index=index, start_ticks=start[:n], end_ticks=end[:n], mark_ticks=mark_ticks[:n],
+                      valid=code == 0, n_marks=n_marks[:n], reasons=reasons)
+    new = evolve(state, rev_ticks=rev[used_rev:].copy(), deg_ticks=deg[used_deg:].copy(),
+                 next_index=state.next_index + n)
+    return new, out
+
+
+def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
+    """Plain-NumPy reference of :func:`revolutions_step` (one revolution at a time)."""
     rev, deg = state.rev_ticks, state.deg_ticks
     if edges.channel == state.rev_channel:
         rev = np.concatenate((rev, edges.ticks))

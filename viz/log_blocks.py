@@ -113,6 +113,8 @@ class BlockLogger:
         Series are buffered and sent together once blocks span this many seconds of
         acquisition (and on :meth:`flush`): fewer, larger ``send_columns`` calls.
         0 sends every block at once.
+    raw_kinematics : bool
+        Also log the unfiltered speed and acceleration (``*_raw``).
 
     Examples
     --------
@@ -123,7 +125,7 @@ class BlockLogger:
     """
 
     def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,
-                 trigger_angle_deg: float = 0.0, batch_s: float = 0.5):
+                 trigger_angle_deg: float = 0.0, batch_s: float = 0.5, raw_kinematics: bool = True):
         if adc_stride < 1:
             raise ValueError(f"adc_stride must be >= 1, got {adc_stride}")
         self.rec = rec
@@ -131,6 +133,7 @@ class BlockLogger:
         self.adc_stride = int(adc_stride)
         self.trigger_angle_deg = float(trigger_angle_deg)
         self.batch_s = float(batch_s)
+        self.raw_kinematics = bool(raw_kinematics)
         self.style = Styler(rec)
         self._pending = _Pending()
         self._flushed_at_s = None
@@ -232,8 +235,10 @@ class BlockLogger:
         angle, keep = whole_degrees((b.first_index + np.arange(n)) * b.step_deg + b.frame_offset_deg)
         pick = (lambda x: x) if keep is None else (lambda x: np.asarray(x)[keep])
         t_s = pick(b.t_s)
-        for path, values in ((P.KIN_OMEGA, b.omega_rad_s), (P.KIN_ALPHA, b.alpha_rad_s2),
-                             (P.KIN_OMEGA_RAW, b.omega_raw_rad_s), (P.KIN_ALPHA_RAW, b.alpha_raw_rad_s2)):
+        series = [(P.KIN_OMEGA, b.omega_rad_s), (P.KIN_ALPHA, b.alpha_rad_s2)]
+        if self.raw_kinematics:
+            series += [(P.KIN_OMEGA_RAW, b.omega_raw_rad_s), (P.KIN_ALPHA_RAW, b.alpha_raw_rad_s2)]
+        for path, values in series:
             self._send(path, pick(values), time_s=t_s, crank_angle=angle)
 
     def _grid(self, theta0_deg: float, step_deg: float, n: int):

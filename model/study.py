@@ -1,0 +1,592 @@
+"""The paper's study on the simulated test bed, by one command: ``crankpress study``.
+
+Records (into a work folder, reusing files already there and never overwriting them),
+calibrates the encoder by a coast-down, processes every test point, trains and scores:
+
+* single-point models trained at 1000 rpm 10 Nm with synthesised acceleration (8 and 24
+  hidden neurons), processed acceleration, velocity, velocity + acceleration; each
+  tested at 1000/10 (unseen cycles of the training recording), 1000/20 and 1500/10 (all
+  cycles of recordings never seen in training);
+* a multi-condition model (velocity + acceleration) trained on a grid of speeds and
+  loads and tested at unseen points between them;
+* the seed-to-seed spread (simulator seed and weight seed together) of the key rows.
+
+Every row shows RAGD beside the three baselines (teacher forced, physical inverse,
+average cycle). The result is a markdown report (default ``docs/results.md``).
+
+Protocol of a single-point row: cycles ``0 .. train_cycles-1`` of the training recording
+are the training set, presented as consecutive blocks of ``block_cycles`` cycles
+("rotate": epoch ``e`` presents block ``e mod n_blocks``); the next ``val_cycles`` cycles
+choose the best epoch (closed loop); the cycles from ``test_from`` on are the unseen test
+cycles. Test cycles never influence training or selection.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import cycle_metrics, summarise
+from .workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, train_bundle
+
+__all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
+           "concat_cycle_sets"]
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """Everything that defines a study run (all of it is written into the report)."""
+
+    work_dir: str = "recordings/study"
+    output: str = "docs/results.md"
+    cycles: int = 400                 # cycles per recorded test point
+    epochs: int = 500
+    hidden: int = 24
+    input_delay: int = 6
+    output_delay: int = 6
+    mu: float = 10.0
+    alpha_rate: float = 0.9
+    train_cycles: int = 100           # single-point training set (blocks of block_cycles, rotated)
+    block_cycles: int = 10
+    schedule: str = "rotate"
+    val_cycles: int = 40
+    test_from: int = 150              # first test cycle at the training point
+    seeds: tuple = (0, 1, 2)          # seed-to-seed spread of the key rows (simulator and weights)
+    train_point: tuple = (1000.0, 10.0)
+    test_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (1500.0, 10.0))
+    grid_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (2000.0, 10.0), (2000.0, 20.0))
+    grid_test_points: tuple = ((1500.0, 15.0), (1500.0, 10.0))
+    grid_train_per_point: int = 30    # cycles per grid point in the multi-condition training set
+    grid_val_per_point: int = 10
+    jobs: int = 2                     # worker processes (each single-threaded)
+    quick: bool = False
+
+    @classmethod
+    def quick_settings(cls, **kw) -> "StudySettings":
+        """Tiny settings for a smoke test (seconds, numbers meaningless)."""
+        base = dict(cycles=40, epochs=3, train_cycles=10, block_cycles=5, val_cycles=5, test_from=15,
+                    grid_train_per_point=5, grid_val_per_point=3, hidden=4, quick=True)
+        base.update(kw)
+        return cls(**base)
+
+
+# ---------------------------------------------------------------- recordings
+def _tp_stem(rpm, nm, seed, cycles) -> str:
+    return f"tp_{rpm:g}rpm_{nm:g}Nm_seed{seed}_{cycles}c"
+
+
+def _write_new(path: Path, writer) -> None:
+    """Write ``path`` via a temporary name, so a crash never leaves a half file to reuse."""
+    part = path.with_name(path.stem + ".partial" + path.suffix)
+    if part.exists():  # our own leftover from an interrupted run
+        part.unlink()
+    writer(part)
+    os.replace(part, path)
+
+
+def recording_points(s: StudySettings) -> list:
+    """(rpm, Nm, seed) of every recording the study needs."""
+    pts = [(*s.train_point, seed) for seed in s.seeds]
+    pts += [(*p, 0) for p in (*s.test_points, *s.grid_points, *s.grid_test_points)]
+    out = []
+    for p in pts:
+        if p not in out:
+            out.append(p)
+    return out
+
+
+def prepare_recordings(s: StudySettings, progress=None) -> dict:
+    """Record, calibrate and process what is missing; returns {(rpm, Nm, seed): processed path}.
+
+    Existing files in the work folder are reused as they are, never overwritten.
+    """
+    from ..acquire.record import record
+    from ..acquire.sim.testbed import SimTestBed
+    from ..process.calibration import EncoderCalibration, calibrate_recording
+    from ..process.offline import process_recording
+
+    work = Path(s.work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    coast, enc = work / "coast_down.mcap", work / "encoder.json"
+    if not coast.exists():
+        _write_new(coast, lambda p: record(SimTestBed(mode="coast_down"), p, progress=False))
+    if not enc.exists():
+        _write_new(enc, lambda p: calibrate_recording(coast).save(p))
+    cal = EncoderCalibration.load(enc)
+    out = {}
+    for rpm, nm, seed in recording_points(s):
+        stem = _tp_stem(rpm, nm, seed, s.cycles)
+        raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed.mcap"
+        if not raw.exists():
+            _write_new(raw, lambda p: record(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p,
+                                             progress=False))
+        if not proc.exists():
+            _write_new(proc, lambda p: process_recording(raw, p, calibration=cal, progress=False))
+        out[(rpm, nm, seed)] = str(proc)
+        if progress:
+            progress(f"{rpm:g} rpm {nm:g} Nm seed {seed}")
+    return out
+
+
+def concat_cycle_sets(sets):
+    """One CycleSet holding the cycles of several (metadata of the first)."""
+    from ..process.dataset import CycleSet
+
+    cat = lambda name: np.concatenate([getattr(c, name) for c in sets])
+    metrics = {k: np.concatenate([c.metrics[k] for c in sets]) for k in sets[0].metrics}
+    times = None if any(c.time_s is None for c in sets) else cat("time_s")
+    return CycleSet(cat("cycles"), cat("theta_deg"), cat("omega_rad_s"), cat("alpha_rad_s2"), cat("merged_bar"),
+                    cat("pressure_bar"), metrics, (), dict(sets[0].metadata), times)
+
+
+# ---------------------------------------------------------------- jobs
+#: Single-point rows: key -> (label, inputs, hidden neurons or None for the study's default).
+ROWS = {
+    "synth8": ("synthesised acceleration, 8 hidden", ("alpha_synth",), 8),
+    "synth24": ("synthesised acceleration, 24 hidden", ("alpha_synth",), None),
+    "alpha": ("processed acceleration", ("alpha",), None),
+    "omega": ("velocity", ("omega",), None),
+    "va": ("velocity + acceleration", ("alpha", "omega"), None),
+}
+KEY_ROWS = ("va", "synth24")
+MULTI = ("multi", "multi-condition, velocity + acceleration", ("alpha", "omega"))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One training run and the test points it is scored at."""
+
+    key: str
+    seed: int
+    tests: tuple  # ((rpm, Nm), ...) - seed-0 recordings except the training point itself
+
+
+def plan(s: StudySettings) -> list:
+    """Training runs of the study, longest first (they are spread over workers)."""
+    jobs = [Job("multi", s.seeds[0], tuple(s.grid_test_points) + tuple(s.grid_points))]
+    for key in ("va", "synth24", "alpha", "omega", "synth8"):
+        jobs.append(Job(key, s.seeds[0], tuple(s.test_points)))
+    for seed in s.seeds[1:]:
+        for key in KEY_ROWS:
+            jobs.append(Job(key, seed, (tuple(s.train_point),)))
+    return jobs
+
+
+def _configs(s: StudySettings, inputs, hidden, seed, theta0):
+    from .narx import NarxConfig
+    from .ragd import RagdConfig
+
+    narx = NarxConfig(n_inputs=len(inputs), input_delay=s.input_delay, output_delay=s.output_delay,
+                      n_hidden=hidden or s.hidden, input_names=tuple(INPUTS[n][1] for n in inputs))
+    ragd = RagdConfig(n_epochs=s.epochs, cycles_per_epoch=s.block_cycles, block_schedule=s.schedule,
+                      mu_v=s.mu, mu_w=s.mu, alpha_v=s.alpha_rate, alpha_w=s.alpha_rate, seed=seed,
+                      theta0_deg=theta0)
+    return narx, ragd
+
+
+def _physical_on_alpha(cs_train, split, cs_test, index):
+    """The physical inverse fitted on the processed acceleration (for rows without it)."""
+    from .baselines import PhysicalInverse
+
+    theta0 = cycle_theta0_deg(cs_train)
+    phys = PhysicalInverse(input_index=0, theta0_deg=theta0, step_deg=cs_train.step_deg)
+    phys.fit(cs_train.alpha_rad_s2[split.train][..., None], cs_train.merged_bar[split.train])
+    p = phys.predict(cs_test.alpha_rad_s2[..., None])[index]
+    return summarise(cycle_metrics(p, cs_test.merged_bar[index], theta0_deg=cycle_theta0_deg(cs_test),
+                                   step_deg=cs_test.step_deg))
+
+
+def _stability(curves: dict, bundle) -> dict:
+    """Is RAGD finite and bounded over every epoch?"""
+    c = curves["RAGD"]
+    tr = np.asarray(c["train_rmse_bar"], dtype=float)
+    jac = np.asarray(c["max_jacobian_norm"], dtype=float)
+    w_ok = bool(np.all(np.isfinite(bundle.ragd.W)) and np.all(np.isfinite(bundle.ragd.V)))
+    return {"epochs_run": int(np.isfinite(tr).sum()), "all_finite": bool(np.all(np.isfinite(tr)) and w_ok),
+            "max_train_rmse_bar": float(np.nanmax(tr)), "last_train_rmse_bar": float(tr[-1]),
+            "max_jacobian_norm": float(np.nanmax(jac)),
+            "max_abs_weight": float(max(np.abs(bundle.ragd.W).max(), np.abs(bundle.ragd.V).max()))}
+
+
+def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
+    """Train one job and score it; returns plain data (picklable, JSON-able)."""
+    from ..process.dataset import load_cycles
+
+    t0 = time.perf_counter()
+    loaded = {}
+
+    def cycles_at(rpm, nm, seed):
+        k = (float(rpm), float(nm), int(seed))
+        if k not in loaded:
+            loaded[k] = load_cycles(paths[k])
+        return loaded[k]
+
+    if job.key == "multi":
+        inputs, hidden = MULTI[2], None
+        sets, train, val, offset = [], [], [], 0
+        per, nv, blk = s.grid_train_per_point, s.grid_val_per_point, s.block_cycles
+        for rpm, nm in s.grid_points:
+            c = cycles_at(rpm, nm, job.seed)
+            if per + nv >= len(c):
+                raise ValueError(f"{len(c)} cycles at {rpm:g}/{nm:g} cannot hold {per}+{nv} training/validation cycles")
+            sets.append(c)
+            train.append([offset + np.arange(b * blk, min((b + 1) * blk, per)) for b in range(math.ceil(per / blk))])
+            val.append(offset + np.arange(per, per + nv))
+            offset += len(c)
+        # interleave the blocks: point A block 1, point B block 1, ..., point A block 2, ...
+        order = [blocks[b] for b in range(max(map(len, train))) for blocks in train if b < len(blocks)]
+        cs = concat_cycle_sets(sets)
+        split = Split(np.concatenate(order), np.concatenate(val), np.zeros(0, dtype=int))
+        home = None
+    else:
+        _, inputs, hidden = ROWS[job.key]
+        cs = cycles_at(*s.train_point, job.seed)
+        if s.train_cycles + s.val_cycles > s.test_from or s.test_from >= len(cs):
+            raise ValueError(f"{len(cs)} cycles cannot hold {s.train_cycles} training + {s.val_cycles} validation "
+                             f"cycles before test cycle {s.test_from}")
+        split = Split(np.arange(s.train_cycles), np.arange(s.train_cycles, s.train_cycles + s.val_cycles),
+                      np.arange(s.test_from, len(cs)))
+        home = tuple(s.train_point)
+    narx, ragd = _configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
+    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True)
+    t_train = time.perf_counter() - t0
+    results = []
+    for rpm, nm in job.tests:
+        at_home = home is not None and (float(rpm), float(nm)) == home
+        if job.key == "multi" and (rpm, nm) in [tuple(p) for p in s.grid_points]:
+            # a trained grid point: score only its cycles after the training and validation ones
+            ct = cycles_at(rpm, nm, job.seed)
+            index = np.arange(s.grid_train_per_point + s.grid_val_per_point, len(ct))
+            scope = "unseen cycles of a trained point"
+        elif at_home:
+            ct, index, scope = cs, split.test, "unseen cycles of the training recording"
+        else:
+            ct = cycles_at(rpm, nm, 0 if job.key != "multi" else job.seed)
+            index, scope = np.arange(len(ct)), "all cycles (recording not trained on)"
+        summ, _ = evaluate(bundle, ct, index)
+        if "physical inverse" not in summ:
+            summ["physical inverse"] = _physical_on_alpha(cs, split, ct, index)
+            summ["physical inverse"]["note"] = "on the processed acceleration"
+        summ = {m: summ[m] for m in METHODS}
+        results.append({"rpm": float(rpm), "nm": float(nm), "scope": scope, "n_cycles": int(len(index)),
+                        "summaries": summ})
+    return {"job": asdict(job), "inputs": list(inputs), "hidden": narx.n_hidden,
+            "n_train": int(len(split.train)), "n_val": int(len(split.val)),
+            "best_epoch": int(bundle.curves["ragd_best_epoch"]),
+            "tf_best_epoch": int(bundle.curves.get("teacher_forced_best_epoch", 0)),
+            "stability": _stability(bundle.curves, bundle),
+            "physical_inverse": None if bundle.physical is None else
+            {"inertia_kg_m2": bundle.physical.inertia_kg_m2, "eps_fraction": bundle.physical.eps_fraction},
+            "train_s": t_train, "total_s": time.perf_counter() - t0, "results": results}
+
+
+def _worker_init():
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
+    """Prepare the recordings, run every job (``s.jobs`` processes), write the report."""
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    pts = recording_points(s)
+    with tqdm(total=len(pts), desc="recordings", unit="point", disable=not progress) as bar:
+        paths = prepare_recordings(s, progress=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+    t_rec = time.perf_counter() - t0
+    jobs = plan(s)
+    out = []
+    with tqdm(total=len(jobs), desc="training", unit="model", disable=not progress) as bar:
+        if s.jobs <= 1:
+            for job in jobs:
+                bar.set_postfix_str(f"{job.key} seed {job.seed}")
+                out.append(run_job(job, s, paths))
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(max_workers=s.jobs, initializer=_worker_init) as ex:
+                futs = [ex.submit(run_job, job, s, paths) for job in jobs]
+                for f in futs:
+                    r = f.result()
+                    out.append(r)
+                    bar.set_postfix_str(f"{r['job']['key']} seed {r['job']['seed']} done")
+                    bar.update(1)
+    study = {"settings": asdict(s), "results": out, "recordings_s": t_rec,
+             "total_s": time.perf_counter() - t0, "machine": _machine()}
+    text = write_report(study)
+    Path(s.output).parent.mkdir(parents=True, exist_ok=True)
+    Path(s.output).write_text(text)
+    Path(s.output).with_suffix(".json").write_text(json.dumps(_jsonable(study), indent=1))
+    if log:
+        log(summary_text(study))
+    return study
+
+
+def _machine() -> str:
+    import numba
+
+    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+            f"{platform.python_version()}, numba {numba.__version__}, numpy {np.__version__}")
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return None if not math.isfinite(float(o)) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+# ---------------------------------------------------------------- report
+PAPER_TABLE = """\
+| case (trained at 1000 rpm 10 Nm) | mean Pmax err % | 2s Pmax % | mean theta_max err deg | 2s theta deg |
+|---|---|---|---|---|
+| synthesised acceleration, same point | 5.3 | 9.1 | 1.7 | 3.4 |
+| synthesised, 1000 rpm 20 Nm | 7.7 | 12.9 | 3.8 | 4.8 |
+| synthesised, 1500 rpm 10 Nm | 33.6 | 10.3 | 4.3 | 1.4 |
+
+* Measured acceleration, same point, 24 hidden neurons: Pmax typically within 10 %, theta_max about
+  +-2 deg (best epoch 82). 8 hidden neurons trained poorly; 24 converged early.
+* Measured velocity alone: less accurate, faster and more robust training.
+* Velocity + acceleration: as accurate as acceleration, fastest and most robust (epoch 27).
+* The paper's own target: Pmax within 4 %, theta_max within +-2 deg.
+* (The paper's "mean Pmax err" is read here as our mean of |error|; its 2s as our 2 sigma.)
+"""
+
+_COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"), ("Pmax bias %", "pmax_err_pct", "mean", "{:+.2f}"),
+         ("2s Pmax %", "pmax_err_pct", "two_sigma", "{:.2f}"),
+         ("mean abs theta err deg", "theta_err_deg", "mean_abs", "{:.2f}"),
+         ("theta bias deg", "theta_err_deg", "mean", "{:+.2f}"), ("2s theta deg", "theta_err_deg", "two_sigma", "{:.2f}"),
+         ("MSE bar^2", "mse_bar2", "mean", "{:.2f}"), ("corr Pmax", "pmax_corr", None, "{:.3f}"))
+
+
+def _val(summary, key, sub):
+    v = summary[key] if sub is None else summary[key][sub]
+    return float(v) if v is not None else float("nan")
+
+
+def _fmt(v, f):
+    return "-" if not np.isfinite(v) else f.format(v)
+
+
+def _label(key):
+    return MULTI[1] if key == "multi" else ROWS[key][0]
+
+
+def _point(r):
+    return f"{r['rpm']:g} rpm {r['nm']:g} Nm"
+
+
+def _find(study, key, seed):
+    for r in study["results"]:
+        if r["job"]["key"] == key and r["job"]["seed"] == seed:
+            return r
+    return None
+
+
+def _result_at(job_result, rpm, nm):
+    for r in job_result["results"]:
+        if r["rpm"] == float(rpm) and r["nm"] == float(nm):
+            return r
+    return None
+
+
+def acceptance(study) -> list:
+    """(criterion, value text, met) of the accuracy acceptance items."""
+    s = study["settings"]
+    seeds = s["seeds"]
+    tp = tuple(s["train_point"])
+    rows = []
+
+    def figs(key, seed, method="RAGD"):
+        jr = _find(study, key, seed)
+        sm = _result_at(jr, *tp)["summaries"][method]
+        return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"), _val(sm, "pmax_corr", None),
+                _val(sm, "pmax_err_pct", "two_sigma"), _val(sm, "theta_err_deg", "two_sigma"), _val(sm, "mse_bar2", "mean"))
+
+    for seed in seeds:
+        p, t, c, *_ = figs("synth24", seed)
+        rows.append((f"synthesised acceleration (24 hidden), 1000/10, seed {seed}: <= 4 % / <= 2 deg / corr >= 0.9",
+                     f"{p:.2f} % / {t:.2f} deg / {c:.3f}", p <= 4 and t <= 2 and c >= 0.9))
+    for seed in seeds:
+        p, t, c, s2p, s2t, mse = figs("va", seed)
+        a = figs("va", seed, "average cycle")
+        better = p < a[0] and t < a[1] and s2p < a[3] and s2t < a[4] and mse < a[5]
+        rows.append((f"velocity + acceleration (record -> process), 1000/10, seed {seed}: <= 5 % / <= 2 deg / corr >= 0.8, "
+                     "better than the average cycle on every figure",
+                     f"{p:.2f} % / {t:.2f} deg / {c:.3f} (average cycle {a[0]:.2f} % / {a[1]:.2f} deg, 2s {a[3]:.1f} % / "
+                     f"{a[4]:.1f} deg, MSE {a[5]:.2f}; RAGD 2s {s2p:.1f} % / {s2t:.1f} deg, MSE {mse:.2f})",
+                     p <= 5 and t <= 2 and c >= 0.8 and better))
+    jr = _find(study, "multi", seeds[0])
+    if jr is not None:
+        lo = min(p[0] for p in s["grid_points"])
+        hi = max(p[0] for p in s["grid_points"])
+        for rpm, nm in s["grid_test_points"]:
+            if lo < rpm < hi:
+                sm = _result_at(jr, rpm, nm)["summaries"]["RAGD"]
+                p = _val(sm, "pmax_err_pct", "mean_abs")
+                rows.append((f"multi-condition model at unseen {rpm:g} rpm {nm:g} Nm: <= 8 %", f"{p:.2f} %", p <= 8))
+    st = [r["stability"] for r in study["results"]]
+    ok = all(x["all_finite"] for x in st) and all(x["epochs_run"] == s["epochs"] for x in st)
+    rows.append((f"RAGD finite and bounded for {s['epochs']} epochs in every configuration ({len(st)} runs)",
+                 f"max online RMSE {max(x['max_train_rmse_bar'] for x in st):.2f} bar, max |weight| "
+                 f"{max(x['max_abs_weight'] for x in st):.2f}, max Jacobian norm {max(x['max_jacobian_norm'] for x in st):.0f}",
+                 ok))
+    return rows
+
+
+def _spread_rows(study):
+    seeds = study["settings"]["seeds"]
+    tp = tuple(study["settings"]["train_point"])
+    lines = ["| row | method | " + " | ".join(c[0] for c in _COLS) + " |",
+             "|---|---|" + "---|" * len(_COLS)]
+    for key in KEY_ROWS:
+        for m in METHODS:
+            cells = []
+            for _, k, sub, f in _COLS:
+                v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"][m], k, sub) for sd in seeds])
+                cells.append("-" if not np.all(np.isfinite(v)) else
+                             f"{f.format(v.mean())} ({f.format(v.min())} .. {f.format(v.max())})")
+            lines.append(f"| {_label(key)} | {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_report(study) -> str:
+    """The markdown report of a study."""
+    s = study["settings"]
+    seeds = s["seeds"]
+    L = []
+    L.append("# Results: the paper's study on the simulated test bed\n")
+    if s["quick"]:
+        L.append("**QUICK MODE (smoke test): tiny settings, the numbers mean nothing.**\n")
+    L.append("Written by `crankpress study` (`model/study.py`); regenerate with the command under *Settings*. "
+             "Every figure is measured on cycles the model never saw in training or epoch selection. "
+             "Methods: **RAGD** (closed-loop NARX trained fully recurrently), **teacher forced** (same network "
+             "trained series-parallel, used closed loop), **physical inverse** (torque equation solved for the "
+             "firing cylinder's pressure, regularised near TDC; for the velocity-only row it is fitted on the "
+             "processed acceleration of the same recording), **average cycle** (the training set's average "
+             "cycle, repeated: no cycle-by-cycle information). Figures per cycle and cylinder: Pmax error "
+             "(% of measured), angle-of-Pmax error (deg), pressure MSE over -30..+60 deg around firing TDC; "
+             "mean of |error|, bias (mean) and 2 sigma; correlation over cycles of reconstructed vs measured "
+             "Pmax (per cylinder, averaged; '-' for the constant average cycle).\n")
+    L.append("## Acceptance (accuracy items of issue 5)\n")
+    L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
+    for crit, val, ok in acceptance(study):
+        L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
+    L.append("")
+
+    L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, mean |Pmax err| % / mean |theta err| deg / corr Pmax\n")
+    L.append("| model | trained on | tested at | cycles | RAGD | teacher forced | physical inverse | average cycle |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    order = ["synth8", "synth24", "alpha", "omega", "va", "multi"]
+    for key in order:
+        jr = _find(study, key, seeds[0])
+        if jr is None:
+            continue
+        trained = (f"{s['train_point'][0]:g}/{s['train_point'][1]:g}" if key != "multi"
+                   else " + ".join(f"{p[0]:g}/{p[1]:g}" for p in s["grid_points"]))
+        for r in jr["results"]:
+            cells = []
+            for m in METHODS:
+                sm = r["summaries"][m]
+                cells.append(f"{_fmt(_val(sm, 'pmax_err_pct', 'mean_abs'), '{:.2f}')} / "
+                             f"{_fmt(_val(sm, 'theta_err_deg', 'mean_abs'), '{:.2f}')} / "
+                             f"{_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')}")
+            L.append(f"| {_label(key)} | {trained} | {_point(r)} | {r['n_cycles']} | " + " | ".join(cells) + " |")
+    L.append("")
+
+    L.append(f"## Full tables (seed {seeds[0]})\n")
+    for key in order:
+        jr = _find(study, key, seeds[0])
+        if jr is None:
+            continue
+        L.append(f"### {_label(key)}\n")
+        st = jr["stability"]
+        L.append(f"Inputs {', '.join(jr['inputs'])}; {jr['hidden']} hidden neurons; {jr['n_train']} training cycles, "
+                 f"{jr['n_val']} validation cycles; RAGD best epoch {jr['best_epoch']} of {s['epochs']}, teacher "
+                 f"forced best epoch {jr['tf_best_epoch']}; RAGD finite over all {st['epochs_run']} epochs: "
+                 f"{'yes' if st['all_finite'] else 'NO'} (online RMSE max {st['max_train_rmse_bar']:.2f} bar, last "
+                 f"{st['last_train_rmse_bar']:.2f} bar; max |weight| {st['max_abs_weight']:.2f}); "
+                 f"training + scoring {jr['total_s']:.0f} s.\n")
+        for r in jr["results"]:
+            L.append(f"**Tested at {_point(r)}** - {r['n_cycles']} {r['scope']}, "
+                     f"COV of measured Pmax {r['summaries']['average cycle']['pmax_cov_pct']:.2f} %\n")
+            L.append("| method | " + " | ".join(c[0] for c in _COLS) + " |")
+            L.append("|---|" + "---|" * len(_COLS))
+            for m in METHODS:
+                sm = r["summaries"][m]
+                L.append(f"| {m} | " + " | ".join(_fmt(_val(sm, k, sub), f) for _, k, sub, f in _COLS) + " |")
+            L.append("")
+
+    L.append(f"## Seed-to-seed spread (1000 rpm 10 Nm, seeds {', '.join(map(str, seeds))})\n")
+    L.append("Seed *k* = simulator seed *k* (a different recording: cycle-to-cycle variation, sensor gains and "
+             "noise) **and** weight-initialisation seed *k*; the same protocol otherwise. Each cell: mean over the "
+             "seeds (min .. max). A rerun (e.g. the end-to-end demo) agrees with this study if it falls in "
+             "these ranges.\n")
+    L.append(_spread_rows(study))
+    L.append("")
+    L.append("| row | seed | best epoch | RAGD mean abs Pmax % | mean abs theta deg | corr | average cycle % |")
+    L.append("|---|---|---|---|---|---|---|")
+    for key in KEY_ROWS:
+        for sd in seeds:
+            jr = _find(study, key, sd)
+            r = _result_at(jr, *s["train_point"])
+            sm, av = r["summaries"]["RAGD"], r["summaries"]["average cycle"]
+            L.append(f"| {_label(key)} | {sd} | {jr['best_epoch']} | {_val(sm, 'pmax_err_pct', 'mean_abs'):.2f} | "
+                     f"{_val(sm, 'theta_err_deg', 'mean_abs'):.2f} | {_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')} | "
+                     f"{_val(av, 'pmax_err_pct', 'mean_abs'):.2f} |")
+    L.append("")
+
+    L.append("## The paper's figures (method.md section 9), for comparison\n")
+    L.append(PAPER_TABLE)
+
+    L.append("## Settings\n")
+    cmd = "crankpress study" + (" --quick" if s["quick"] else "") + \
+          f" --epochs {s['epochs']} --cycles {s['cycles']} -o {s['output']} --work-dir {s['work_dir']}"
+    L.append(f"Command: `{cmd}`\n")
+    L.append(f"* Recordings: simulated test bed, {s['cycles']} cycles per test point, encoder calibrated by the "
+             "simulated coast-down, processed by `crankpress process` (calibrated, order-filtered kinematics; "
+             f"pegged pressures). Work folder `{s['work_dir']}` (reused if present). Simulator seed 0 for every "
+             f"test point; seeds {', '.join(map(str, seeds))} at the training point.")
+    L.append(f"* Network: NARX, {s['input_delay']} input and {s['output_delay']} output delays, {s['hidden']} hidden "
+             "neurons (8 in the 8-neuron row), sigmoid hidden layer, linear output, zero-mean unit-std scaling.")
+    L.append(f"* RAGD: alpha_v = alpha_w = {s['alpha_rate']}, mu_v = mu_w = {s['mu']:g}, eps_switch 0.01, dead zone 0, "
+             f"Jacobian clip 1e3; {s['epochs']} epochs; schedule \"{s['schedule']}\" over blocks of {s['block_cycles']} "
+             "cycles; weights, delay lines and RTRL state carried over; each epoch's time-averaged weights "
+             "scored closed loop on the validation cycles; best epoch by mean |Pmax err| % + mean |theta err| deg. "
+             "Teacher forced: the same trainer, rates, epochs and selection.")
+    L.append(f"* Single-point protocol: training cycles 0..{s['train_cycles'] - 1} of the 1000 rpm 10 Nm recording "
+             f"({s['train_cycles'] // s['block_cycles']} blocks, presented in turn), validation cycles "
+             f"{s['train_cycles']}..{s['train_cycles'] + s['val_cycles'] - 1}, test cycles {s['test_from']}..end. At "
+             "the other test points every cycle is scored (the model never saw those recordings). The closed "
+             "loop runs over the whole recording from zero state; only the scored cycles count.")
+    L.append(f"* Multi-condition: training on {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_points'])}; "
+             f"cycles 0..{s['grid_train_per_point'] - 1} of each (blocks of {s['block_cycles']}, interleaved "
+             f"point by point and presented in turn), validation on the next {s['grid_val_per_point']} of each point "
+             f"(together); tested on all cycles at {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_test_points'])} "
+             f"and on cycles {s['grid_train_per_point'] + s['grid_val_per_point']}..end of the trained points.")
+    L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
+             f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "
+             f"scoring): {', '.join(f'{r['job']['key']}/{r['job']['seed']} {r['total_s']:.0f} s' for r in study['results'])}.")
+    L.append(f"* Machine: {study['machine']}.")
+    L.append(f"* Raw numbers: `{Path(s['output']).with_suffix('.json').name}` beside this file.\n")
+    return "\n".join(L) + "\n"
+
+
+def summary_text(study) -> str:
+    """Short console summary: acceptance lines and the runtime."""
+    lines = [f"study finished in {study['total_s'] / 60:.1f} min; wrote {study['settings']['output']}"]
+    for crit, val, ok in acceptance(study):
+        lines.append(f"  [{'ok' if ok else 'NOT MET'}] {crit}: {val}")
+    return "\n".join(lines)
