@@ -47,8 +47,8 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G):
     ``y(t-1)``. ``DW2`` is the W ring flattened to ``(l + 1, n m)`` (index ``q m + j``),
     so the recurrence runs as a few long contiguous loops: the direct part ``G = x (x) a``
     (flat scratch, kept for the BP update) plus the stored derivatives, three ring slots
-    per pass (one load/store of the new slot per three products). ``|direct_W|^2`` is
-    ``|a|^2 |x|^2`` (no pass). Only the first ``l_fb`` sensitivities are used (0 = BP).
+    per pass (one load/store of the new slot per three products). The three dot
+    products come from one more pass. Only the first ``l_fb`` sensitivities are used (0 = BP).
 
     Returns
     -------
@@ -82,16 +82,10 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G):
     for i in range(m + 1):
         tt_v += DV[new, i] * DV[new, i]
     # W: direct G[q m + j] = a_j x_q
-    aa = 0.0
-    for j in range(m):
-        aa += a[j] * a[j]
-    xx = 0.0
     for q in range(n):
         xq = x[q]
-        xx += xq * xq
         for j in range(m):
             G[q * m + j] = a[j] * xq
-    dd_w = aa * xx
     D = DW2[new]
     if l_fb == 0:
         for i in range(nm):
@@ -120,11 +114,14 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G):
                 D[i] = src[i] + c0 * s0[i]
             k += 1
         first = False
+    dd_w = 0.0
     dt_w = 0.0
     tt_w = 0.0
     for i in range(nm):
+        g = G[i]
         tot = D[i]
-        dt_w += G[i] * tot
+        dd_w += g * g
+        dt_w += g * tot
         tt_w += tot * tot
     clipped = False
     norm = math.sqrt(tt_v + tt_w)

@@ -49,7 +49,12 @@ def add_train(sub) -> None:
     p.add_argument("--input-delay", type=int, default=6, help="input delays d (default 6)")
     p.add_argument("--output-delay", type=int, default=6, help="fed-back output delays l (default 6)")
     p.add_argument("--epochs", type=int, default=500, help="epochs (default 500)")
-    p.add_argument("--train-cycles", type=int, default=10, help="cycles per epoch block (default 10)")
+    p.add_argument("--train-cycles", type=int, default=10,
+                   help="training cycles (default 10); with --schedule repeat they are the one block of every epoch")
+    p.add_argument("--schedule", choices=("repeat", "rotate"), default="repeat",
+                   help="repeat: the same block every epoch (the paper, default); rotate: epoch e presents block "
+                        "e mod n_blocks of the training cycles, blocks of --block-cycles")
+    p.add_argument("--block-cycles", type=int, default=10, help="cycles per block with --schedule rotate (default 10)")
     p.add_argument("--val-cycles", type=int, default=40, help="validation cycles for epoch selection (default 40)")
     p.add_argument("--mu", type=float, default=10.0, help="RAGD normalisation constant mu (default 10)")
     p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
@@ -91,7 +96,8 @@ def run_train(args) -> int:
     split = Split.sequential(len(cs), args.train_cycles, args.val_cycles)
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
                       n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
-    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=args.train_cycles, mu_v=args.mu, mu_w=args.mu,
+    block = args.train_cycles if args.schedule == "repeat" else args.block_cycles
+    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule, mu_v=args.mu, mu_w=args.mu,
                       seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
     prov = {"recording": args.file.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
             "test_point": cs.metadata.get("test_point", {})}

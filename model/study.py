@@ -576,9 +576,10 @@ def write_report(study) -> str:
              f"point by point and presented in turn), validation on the next {s['grid_val_per_point']} of each point "
              f"(together); tested on all cycles at {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_test_points'])} "
              f"and on cycles {s['grid_train_per_point'] + s['grid_val_per_point']}..end of the trained points.")
+    runs = ", ".join("{}/{} {:.0f} s".format(r["job"]["key"], r["job"]["seed"], r["total_s"]) for r in study["results"])
     L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
              f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "
-             f"scoring): {', '.join(f'{r['job']['key']}/{r['job']['seed']} {r['total_s']:.0f} s' for r in study['results'])}.")
+             f"scoring): {runs}.")
     L.append(f"* Machine: {study['machine']}.")
     L.append(f"* Raw numbers: `{Path(s['output']).with_suffix('.json').name}` beside this file.\n")
     return "\n".join(L) + "\n"

@@ -130,7 +130,9 @@ class CyclesOut:
 class _Buf:
     """Trigger-frame samples of one grid, NaN where nothing was delivered.
 
-    Rows ``first .. end - 1`` are ``store[first - store_first:][:length]``. ``store`` is
+    Rows ``first .. end - 1`` are columns ``first - store_first ..`` of ``store``
+    (channel-major: one contiguous row per channel, so that a cycle window of one
+    channel is read from contiguous memory). ``store`` is
     append-only and may be shared with earlier states: ``written[0]`` (shared with them)
     counts its rows in use, and a state appends in place only when its own data end at
     that mark, i.e. no other state has appended there (otherwise it copies). A state's
@@ -153,7 +155,7 @@ class _Buf:
     @property
     def values(self) -> np.ndarray:
         r = self.first - self.store_first
-        return self.store[r:r + self.length]
+        return self.store[:, r:r + self.length].T
 
     @property
     def t_s(self) -> np.ndarray:
@@ -172,22 +174,22 @@ def _put(buf: _Buf, tr: AngleTrace) -> _Buf:
             raise ValueError(f"pressure grid index {tr.first_index} repeats (buffer ends at {buf.end})")
     add = gap + n
     row_end = buf.end - buf.store_first  # row of store after this state's data
-    if (buf.length and buf.written[0] == row_end and row_end + add <= buf.store.shape[0]
-            and buf.store.shape[1] == vals.shape[1]):
+    if (buf.length and buf.written[0] == row_end and row_end + add <= buf.store.shape[1]
+            and buf.store.shape[0] == vals.shape[1]):
         store, store_t, written, store_first = buf.store, buf.store_t, buf.written, buf.store_first
     else:  # a new store holding the live rows, with room to grow
         live = buf.length if buf.length else 0
         cap = max(2 * (live + add), 4096)
-        store = np.empty((cap, vals.shape[1]))
+        store = np.empty((vals.shape[1], cap))
         store_t = np.empty(cap)
         if live:
             r = buf.first - buf.store_first
-            store[:live] = buf.store[r:r + live]
+            store[:, :live] = buf.store[:, r:r + live]
             store_t[:live] = buf.store_t[r:r + live]
         written, store_first, row_end = np.array([live], np.int64), first, live
-    store[row_end:row_end + gap] = np.nan
+    store[:, row_end:row_end + gap] = np.nan
     store_t[row_end:row_end + gap] = np.nan
-    store[row_end + gap:row_end + add] = vals
+    store[:, row_end + gap:row_end + add] = vals.T
     store_t[row_end + gap:row_end + add] = t
     written[0] = row_end + add
     return _Buf(buf.step_deg, first, row_end + add - (first - store_first), store_first, store, store_t, written)
@@ -226,20 +228,20 @@ def cycles_init(config: CyclesConfig | None = None, fine_step_deg: float = 0.1,
 
 # ---- kernels ----------------------------------------------------------------------------
 @numba.njit(cache=True)
-def _column_mean(values, col, i0, i1):
-    """Mean of ``values[i0:i1, col]``; NaN if any sample is NaN (plain loop sum / n)."""
+def _column_mean(x, i0, i1):
+    """Mean of ``x[i0:i1]``; NaN if any sample is NaN (plain loop sum / n)."""
     acc = 0.0
     for i in range(i0, i1):
-        v = values[i, col]
+        v = x[i]
         if v != v:
             return np.nan
         acc += v
     return acc / (i1 - i0)
 
 
-def column_mean_reference(values, col, i0, i1):
+def column_mean_reference(x, i0, i1):
     """Plain-NumPy reference of :func:`_column_mean`."""
-    v = values[i0:i1, col]
+    v = x[i0:i1]
     return np.nan if np.isnan(v).any() else float(v.mean())
 
 
@@ -256,9 +258,10 @@ def _first_at_or_above(x, i_abs, step, n, strict):
 
 
 @numba.njit(cache=True)
-def _peg_kernel(values, col, r0, n, i_abs, step, xp, fp, theta_out, p_out):
-    """Pegged window: ``p_out[j] = values[r0 + j, col] + interp(theta_j, xp, fp)`` with
-    ``theta_out[j] = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending).
+def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=0.0):
+    """Pegged window: ``p_out[j] = values[r0 + j] + interp(theta_j, xp, fp)`` at
+    ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending);
+    ``theta_out[j] = theta_j - theta_sub`` (e.g. local angles).
 
     Returns the first ``j`` whose sample is NaN, or -1 when the window is complete.
     """
@@ -267,34 +270,34 @@ def _peg_kernel(values, col, r0, n, i_abs, step, xp, fp, theta_out, p_out):
     ja = _first_at_or_above(xp[0], i_abs, step, n, True)
     for j in range(ja):
         x = (i_abs + j) * step
-        theta_out[j] = x
-        p_out[j] = values[r0 + j, col] + fp[0]
+        theta_out[j] = x - theta_sub
+        p_out[j] = values[r0 + j] + fp[0]
     lo = ja
     for k in range(m - 1):
         hi = max(lo, _first_at_or_above(xp[k + 1], i_abs, step, n, False))
         slope, x0, f0 = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]), xp[k], fp[k]
         for j in range(lo, hi):
             x = (i_abs + j) * step
-            theta_out[j] = x
-            p_out[j] = values[r0 + j, col] + (slope * (x - x0) + f0)
+            theta_out[j] = x - theta_sub
+            p_out[j] = values[r0 + j] + (slope * (x - x0) + f0)
         lo = hi
     for j in range(lo, n):
         x = (i_abs + j) * step
-        theta_out[j] = x
-        p_out[j] = values[r0 + j, col] + fp[m - 1]
+        theta_out[j] = x - theta_sub
+        p_out[j] = values[r0 + j] + fp[m - 1]
     for j in range(n):  # a NaN sample (hole) propagates to its output
         if p_out[j] != p_out[j]:
             return j
     return -1
 
 
-def peg_reference(values, col, r0, n, i_abs, step, xp, fp):
+def peg_reference(values, r0, n, i_abs, step, xp, fp, theta_sub=0.0):
     """Plain-NumPy reference of :func:`_peg_kernel`: (theta, p) or the first NaN index."""
-    raw = values[r0:r0 + n, col]
+    raw = values[r0:r0 + n]
     if np.isnan(raw).any():
         return int(np.argmax(np.isnan(raw)))
     theta = (i_abs + np.arange(n)) * step
-    return theta, raw + np.interp(theta, xp, fp)
+    return theta - theta_sub, raw + np.interp(theta, xp, fp)
 
 
 # ---- firing TDC ------------------------------------------------------------------------
@@ -302,7 +305,7 @@ def _window_mean(buf: _Buf, col: int, a_deg: float, b_deg: float):
     ia, ib = int(round(a_deg / buf.step_deg)), int(round(b_deg / buf.step_deg)) + 1
     if ia < buf.first or ib > buf.end:
         return None
-    m = _column_mean(buf.store, col, ia - buf.store_first, ib - buf.store_first)
+    m = _column_mean(buf.store[col], ia - buf.store_first, ib - buf.store_first)
     return None if m != m else float(m)
 
 
@@ -356,33 +359,41 @@ def _knot(state: CyclesState, knots: dict, c: int, k: int):
     return val
 
 
-def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_deg: float):
+def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_deg: float, out=None,
+            theta_sub: float = 0.0):
     """Pegged pressure of cylinder ``c`` at convention angles a..b (inclusive) on ``buf``.
 
-    Returns (theta_deg, t_s, p_bar, knot offsets) or a reason string.
+    Returns (theta_deg - theta_sub, t_s, p_bar, knot offsets) or a reason string; ``out``
+    (optional) receives ``p_bar``.
     """
     s = buf.step_deg
     shift = int(round(state.phase_deg / s))
     ia, ib = int(round(a_deg / s)) - shift, int(round(b_deg / s)) - shift + 1
-    if ia < buf.first or ib > buf.end:
+    if ia < buf.first or ib > buf.first + buf.length:
         return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
     tdc_c = state.config.firing_tdc_deg[c]
     k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
     k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
-    ks = range(k0, k1 + 1)
-    n = ib - ia
-    theta, p = np.empty(n), np.empty(n)
-    r0 = ia - buf.store_first
     # (the knots of a cycle that is ready are covered, so evaluating them before the hole
     # check caches the same values as evaluating them later)
-    vals = [_knot(state, knots, c, k) for k in ks]
-    knot_reason = next((v for v in vals if isinstance(v, str)), None)
+    vals, knot_reason = [], None
+    for k in range(k0, k1 + 1):
+        v = knots.get((c, k))
+        if v is None:
+            v = _knot(state, knots, c, k)
+        if knot_reason is None and v.__class__ is str:
+            knot_reason = v
+        vals.append(v)
     if knot_reason is None:
         fp = np.array(vals)
-        xp = np.array([_bdc_deg(state, c, k) for k in ks])
+        xp = np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k0, k1 + 1)])  # = _bdc_deg
     else:
         fp = xp = np.zeros(1)
-    bad = _peg_kernel(buf.store, c, r0, n, ia + shift, s, xp, fp, theta, p)
+    n = ib - ia
+    theta = np.empty(n)
+    p = np.empty(n) if out is None else out
+    r0 = ia - buf.store_first
+    bad = _peg_kernel(buf.store[c], r0, n, ia + shift, s, xp, fp, theta, p, theta_sub)
     if bad >= 0:
         return f"cylinder {c + 1} at {(ia + bad + shift) * s:.1f} deg is not covered (flagged revolution)"
     if knot_reason is not None:
@@ -398,15 +409,14 @@ def _covered_to(state: CyclesState) -> float:
 
 def _cylinder_cycle(state, knots, c, k):
     tdc = CYCLE_DEG * k + state.config.firing_tdc_deg[c]
-    fine = _pegged(state, knots, state.fine, c, tdc - 360.0, tdc + 360.0)
+    fine = _pegged(state, knots, state.fine, c, tdc - 360.0, tdc + 360.0, theta_sub=tdc)
     if isinstance(fine, str):
         return fine
-    grid = _pegged(state, knots, state.grid, c, tdc - 360.0, tdc + 360.0)
+    grid = _pegged(state, knots, state.grid, c, tdc - 360.0, tdc + 360.0, theta_sub=tdc)
     if isinstance(grid, str):
         return grid
     i_tdc = int(round(360.0 / state.fine.step_deg))
-    return CylinderCycle(k, c + 1, tdc, float(fine[1][i_tdc]), fine[0] - tdc, fine[2],
-                         grid[0] - tdc, grid[2], fine[3])
+    return CylinderCycle(k, c + 1, tdc, float(fine[1][i_tdc]), fine[0], fine[2], grid[0], grid[2], fine[3])
 
 
 def _engine_cycle(state, knots, k):
@@ -414,14 +424,12 @@ def _engine_cycle(state, knots, k):
     half = 0.5 * CYCLE_DEG / n
     a = CYCLE_DEG * k + state.config.firing_tdc_deg[0] - half
     s = state.grid.step_deg
-    cols, t = [], None
+    p_cyl = np.empty((int(round(CYCLE_DEG / s)), n))
     for c in range(n):
-        r = _pegged(state, knots, state.grid, c, a, a + CYCLE_DEG - s)
+        r = _pegged(state, knots, state.grid, c, a, a + CYCLE_DEG - s, p_cyl[:, c])
         if isinstance(r, str):
             return r
         theta, t = r[0], r[1]
-        cols.append(r[2])
-    p_cyl = np.column_stack(cols)
     tdc = np.asarray(state.config.firing_tdc_deg)
     local = np.mod(theta[:, None] - CYCLE_DEG * k - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
     owner = np.argmax((local >= -half) & (local < half), axis=1)
@@ -505,8 +513,8 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
     for tr in pressure.grid:
         grid = _put(grid, tr)
     state = evolve(state, fine=fine, grid=grid)
-    if fine.length and fine.store.shape[1] != state.n_cylinders + 1:
-        raise ValueError(f"pressure traces have {fine.store.shape[1]} channels, expected "
+    if fine.length and fine.store.shape[0] != state.n_cylinders + 1:
+        raise ValueError(f"pressure traces have {fine.store.shape[0]} channels, expected "
                          f"{state.n_cylinders} cylinders + manifold")
     if not state.next_k:
         if fine.length == 0:

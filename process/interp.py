@@ -17,15 +17,23 @@ def _lagrange4(x, y, q, out):
     ``[x[1], x[-2]]`` (outside it the nearest 4 nodes extrapolate)."""
     n = x.shape[0]
     i = 1
+    cached = -1  # stencil whose denominators are d0..d3 (the same values, computed once)
+    x0 = x1 = x2 = x3 = d0 = d1 = d2 = d3 = 0.0
     for j in range(q.shape[0]):
         v = q[j]
         while i < n - 3 and x[i + 1] <= v:
             i += 1
-        x0, x1, x2, x3 = x[i - 1], x[i], x[i + 1], x[i + 2]
-        l0 = (v - x1) * (v - x2) * (v - x3) / ((x0 - x1) * (x0 - x2) * (x0 - x3))
-        l1 = (v - x0) * (v - x2) * (v - x3) / ((x1 - x0) * (x1 - x2) * (x1 - x3))
-        l2 = (v - x0) * (v - x1) * (v - x3) / ((x2 - x0) * (x2 - x1) * (x2 - x3))
-        l3 = (v - x0) * (v - x1) * (v - x2) / ((x3 - x0) * (x3 - x1) * (x3 - x2))
+        if i != cached:
+            x0, x1, x2, x3 = x[i - 1], x[i], x[i + 1], x[i + 2]
+            d0 = (x0 - x1) * (x0 - x2) * (x0 - x3)
+            d1 = (x1 - x0) * (x1 - x2) * (x1 - x3)
+            d2 = (x2 - x0) * (x2 - x1) * (x2 - x3)
+            d3 = (x3 - x0) * (x3 - x1) * (x3 - x2)
+            cached = i
+        l0 = (v - x1) * (v - x2) * (v - x3) / d0
+        l1 = (v - x0) * (v - x2) * (v - x3) / d1
+        l2 = (v - x0) * (v - x1) * (v - x3) / d2
+        l3 = (v - x0) * (v - x1) * (v - x2) / d3
         out[j] = l0 * y[i - 1] + l1 * y[i] + l2 * y[i + 1] + l3 * y[i + 2]
 
 

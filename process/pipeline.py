@@ -118,18 +118,21 @@ def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
 def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     """Feed one raw block; return the new state and the derived blocks now complete."""
     out: list = []
+    changes = {}
     if isinstance(block, B.CounterBlock):
         edges_state, edges = edges_step(state.edges, block)
         revs_state, revs = revolutions_step(state.revs, edges)
-        state = evolve(state, edges=edges_state, revs=revs_state)
         if not len(revs):
-            return state, out
-        for r, reason in revs.reasons:
-            out.append(B.Marker(float(revs.start_ticks[list(revs.index).index(r)] / edges.timebase_hz),
-                                "excluded_revolution", f"revolution {r}: {reason}", "/raw/encoder/deg",
-                                {"revolution": str(r)}))
+            return evolve(state, edges=edges_state, revs=revs_state), out
+        changes.update(edges=edges_state, revs=revs_state)
+        if revs.reasons:
+            where = {int(r): i for i, r in enumerate(revs.index)}
+            for r, reason in revs.reasons:
+                out.append(B.Marker(float(revs.start_ticks[where[r]] / edges.timebase_hz),
+                                    "excluded_revolution", f"revolution {r}: {reason}", "/raw/encoder/deg",
+                                    {"revolution": str(r)}))
         kin_state, grids = kinematics_step(state.kin, revs)
-        state = evolve(state, kin=kin_state)
+        changes["kin"] = kin_state
         item = revs
     elif isinstance(block, B.AnalogBlock):
         grids, item = [], block
@@ -137,12 +140,17 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
         return state, out
     if state.pressure is not None:
         p_state, p_out = pressure_step(state.pressure, item)
-        state = evolve(state, pressure=p_state)
+        changes["pressure"] = p_state
         if p_out.fine:
             c_state, c_out = cycles_step(state.cycles, p_out)
-            state = evolve(state, cycles=c_state)
+            changes["cycles"] = c_state
+            state = evolve(state, **changes)
+            changes = {}
             _cycle_outputs(state, c_out, out)
-    state = _release_kinematics(state, grids, out)
+    if changes:
+        state = evolve(state, **changes)
+    if grids or state.held:
+        state = _release_kinematics(state, grids, out)
     return state, out
 
 

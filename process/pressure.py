@@ -322,12 +322,68 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     return evolve(state, node_theta=theta, node_t=t, last_rev=last)
 
 
+@numba.njit(cache=True)
+def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out):
+    """Fine grid points ``j0 .. j1 - 1`` into rows ``row0 ..`` of ``t_out`` / ``vals_out``.
+
+    Time of each grid angle by :func:`_lagrange4` through the nodes, then the samples
+    by :func:`_interp_samples`, for as many leading points as the samples cover. Returns
+    their number, or -1 when the first point needs samples before ``first``.
+    """
+    nq = j1 - j0
+    q = np.empty(nq)
+    for j in range(nq):
+        q[j] = (j0 + j) * step
+    t = t_out[row0:row0 + nq]
+    _lagrange4(th, tn, q, t)
+    n = samples.shape[0]
+    u = np.empty(nq)
+    m = 0
+    for j in range(nq):
+        u[j] = t[j] * fs
+        f = math.floor(u[j])
+        if f < first + 1:
+            if j == 0:
+                return -1
+            break
+        if f > first + n - 3:
+            break
+        m += 1
+    _interp_samples(samples, first, u[:m], vals_out[row0:row0 + m])
+    return m
+
+
+def fine_reference(th, tn, j0, j1, step, fs, samples, first):
+    """Plain-NumPy reference of :func:`_fine_kernel`: (t, values) of the covered points, or -1."""
+    from .interp import lagrange4
+    q = np.arange(j0, j1) * step
+    t = lagrange4(th, tn, q)
+    u = t * fs
+    n = samples.shape[0]
+    ok = (np.floor(u) >= first + 1) & (np.floor(u) <= first + n - 3)
+    if not ok[0]:
+        return -1 if np.floor(u[0]) < first + 1 else (t[:0], np.zeros((0, samples.shape[1])))
+    m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
+    i0 = np.floor(u[:m]).astype(np.int64)
+    s = u[:m] - i0
+    w = np.stack([-s * (s - 1) * (s - 2) / 6, (s + 1) * (s - 1) * (s - 2) / 2,
+                  -(s + 1) * s * (s - 2) / 2, (s + 1) * s * (s - 1) / 6], axis=1)
+    k = i0 - first
+    vals = sum(w[:, i:i + 1] * samples[k - 1 + i] for i in range(4))
+    return t[:m], vals
+
+
 def _produce_fine(state: PressureState):
-    """Compute every fine grid point whose node and sample stencils are complete."""
+    """Compute every fine grid point whose node and sample stencils are complete.
+
+    The new rows are written after the FIR buffer's tail (when they continue it), so
+    that :func:`_produce_grid` need not concatenate.
+    Returns (state, trace, buffer values, buffer times, buffer first index) or (state, None, ...).
+    """
     cfg = state.config
     th, tn = state.node_theta, state.node_t
     if th.shape[0] < 4 or state.samples.shape[0] < 4 or state.sample_rate_hz <= 0:
-        return state, None
+        return state, None, None, None, 0
     step = cfg.fine_step_deg
     j0 = max(state.next_fine, int(math.ceil(th[1] / step - 1e-9)))
     while j0 * step < th[1]:
@@ -336,40 +392,36 @@ def _produce_fine(state: PressureState):
     while j1 > j0 and (j1 - 1) * step >= th[-2]:
         j1 -= 1
     if j1 <= j0:
-        return state, None
-    q = np.arange(j0, j1) * step
-    t = np.empty(q.shape[0])
-    _lagrange4(th, tn, q, t)
-    u = t * state.sample_rate_hz
-    first, n = state.samples_first, state.samples.shape[0]
-    ok = (np.floor(u) >= first + 1) & (np.floor(u) <= first + n - 3)
-    if not ok[0]:
-        if np.floor(u[0]) < first + 1:  # the samples were trimmed away (cannot happen in order)
-            raise PressureInputError(f"ADC samples before {first} are needed at {q[0]:.1f} deg")
-        return state, None
-    m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
-    q, t, u = q[:m], t[:m], u[:m]
-    vals = np.empty((m, state.samples.shape[1]))
-    _interp_samples(state.samples, first, u, vals)
-    trace = AngleTrace(j0, step, t, vals, cfg.channels)
+        return state, None, None, None, 0
+    tail, tail_t, buf_first = state.fine_buf, state.fine_t, state.fine_first
+    n_ch = state.samples.shape[1]
+    if tail.shape[0] == 0 or buf_first + tail.shape[0] != j0 or tail.shape[1] != n_ch:
+        tail, tail_t, buf_first = np.zeros((0, n_ch)), _empty(), j0  # hole: the FIR starts afresh
+    row0 = tail.shape[0]
+    vals = np.empty((row0 + j1 - j0, n_ch))
+    t = np.empty(row0 + j1 - j0)
+    vals[:row0] = tail
+    t[:row0] = tail_t
+    first = state.samples_first
+    m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, row0, t, vals)
+    if m < 0:  # the samples were trimmed away (cannot happen in order)
+        raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
+    if m == 0:
+        return state, None, None, None, 0
+    trace = AngleTrace(j0, step, t[row0:row0 + m], vals[row0:row0 + m], cfg.channels)
     # trim: nodes well behind, samples before the last stencil
-    keep_s = max(int(math.floor(u[-1])) - 2 - first, 0)
-    keep_n = max(int(np.searchsorted(th, q[-1] - 3.0)) - 2, 0)
+    u_last = t[row0 + m - 1] * state.sample_rate_hz
+    keep_s = max(int(math.floor(u_last)) - 2 - first, 0)
+    keep_n = max(int(np.searchsorted(th, (j0 + m - 1) * step - 3.0)) - 2, 0)
     state = evolve(state, next_fine=j0 + m, samples=state.samples[keep_s:],
                     samples_first=first + keep_s, node_theta=th[keep_n:], node_t=tn[keep_n:])
-    return state, trace
+    return state, trace, vals[:row0 + m], t[:row0 + m], buf_first
 
 
-def _produce_grid(state: PressureState, fine: AngleTrace):
-    """Append a fine stretch to the FIR buffer; compute the grid points now complete."""
+def _produce_grid(state: PressureState, buf, bt, first):
+    """The FIR buffer (tail + new fine rows, from :func:`_produce_fine`): the grid points now complete."""
     cfg = state.config
     ratio, half = cfg.ratio, (state.fir.shape[0] - 1) // 2
-    buf, bt, first = state.fine_buf, state.fine_t, state.fine_first
-    if buf.shape[0] == 0 or first + buf.shape[0] != fine.first_index:
-        buf, bt, first = fine.values_bar, fine.t_s, fine.first_index  # hole: start afresh
-    else:
-        buf = np.concatenate((buf, fine.values_bar))
-        bt = np.concatenate((bt, fine.t_s))
     last = first + buf.shape[0] - 1
     m0 = max(state.next_grid, -(-(first + half) // ratio))
     m1 = (last - half) // ratio  # inclusive
@@ -409,8 +461,8 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
         state = _add_revolutions(state, item)
     else:
         raise TypeError(f"pressure_step takes AnalogBlock or Revolutions, not {type(item).__name__}")
-    state, fine = _produce_fine(state)
+    state, fine, buf, bt, buf_first = _produce_fine(state)
     if fine is None:
         return state, PressureOut()
-    state, grid = _produce_grid(state, fine)
+    state, grid = _produce_grid(state, buf, bt, buf_first)
     return state, PressureOut((fine,), (grid,) if grid is not None else ())

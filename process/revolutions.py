@@ -140,6 +140,11 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
     else:
         raise ValueError(f"unexpected pulse train {edges.channel!r} (want {state.rev_channel!r} or {state.deg_channel!r})")
     ppr = state.ppr
+    if rev.shape[0] < 2 or deg.shape[0] == 0 or deg[-1] < rev[1]:  # no revolution complete yet
+        empty = np.zeros(0, np.int64)
+        out = Revolutions(index=empty, start_ticks=empty, end_ticks=empty,
+                          mark_ticks=np.zeros((0, ppr), np.int64), valid=np.zeros(0, bool), n_marks=empty)
+        return evolve(state, rev_ticks=rev, deg_ticks=deg), out
     cap = max(rev.shape[0] - 1, 0)
     rev = np.ascontiguousarray(rev, dtype=np.int64)
     deg = np.ascontiguousarray(deg, dtype=np.int64)

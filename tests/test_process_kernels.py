@@ -50,27 +50,27 @@ def test_append_samples_matches_block_values():
 @pytest.mark.parametrize("step", [0.1, 1.0])
 def test_peg_kernel_matches_numpy_interp(xp, step):
     rng = np.random.default_rng(7)
-    values = rng.standard_normal((9000, 4))
+    values = rng.standard_normal(9000)
     n = int(round(720 / step)) + 1
     i_abs = int(round(-360 / step))
     xp = np.array(xp)
     fp = rng.standard_normal(xp.size)
     theta, p = np.empty(n), np.empty(n)
-    assert _peg_kernel(values, 2, 50, n, i_abs, step, xp, fp, theta, p) == -1
-    rt, rp = peg_reference(values, 2, 50, n, i_abs, step, xp, fp)
+    assert _peg_kernel(values, 50, n, i_abs, step, xp, fp, theta, p) == -1
+    rt, rp = peg_reference(values, 50, n, i_abs, step, xp, fp)
     np.testing.assert_array_equal(theta, rt)
     np.testing.assert_allclose(p, rp, rtol=0, atol=1e-12)
-    values[50 + n // 3, 2] = np.nan  # a hole is found at its first sample
-    assert _peg_kernel(values, 2, 50, n, i_abs, step, xp, fp, theta, p) == n // 3
-    assert peg_reference(values, 2, 50, n, i_abs, step, xp, fp) == n // 3
+    values[50 + n // 3] = np.nan  # a hole is found at its first sample
+    assert _peg_kernel(values, 50, n, i_abs, step, xp, fp, theta, p) == n // 3
+    assert peg_reference(values, 50, n, i_abs, step, xp, fp) == n // 3
 
 
 def test_column_mean_matches_numpy():
     rng = np.random.default_rng(8)
-    values = rng.standard_normal((500, 4))
-    assert abs(_column_mean(values, 1, 10, 61) - column_mean_reference(values, 1, 10, 61)) < 1e-14
-    values[30, 1] = np.nan
-    assert np.isnan(_column_mean(values, 1, 10, 61)) and np.isnan(column_mean_reference(values, 1, 10, 61))
+    x = rng.standard_normal(500)
+    assert abs(_column_mean(x, 10, 61) - column_mean_reference(x, 10, 61)) < 1e-14
+    x[30] = np.nan
+    assert np.isnan(_column_mean(x, 10, 61)) and np.isnan(column_mean_reference(x, 10, 61))
 
 
 def test_revolution_kernel_matches_reference_with_glitches():
@@ -105,3 +105,42 @@ def test_revolution_kernel_matches_reference_with_glitches():
     np.testing.assert_array_equal(ra.deg_ticks, rb.deg_ticks)
     np.testing.assert_array_equal(ra.rev_ticks, rb.rev_ticks)
     assert n_rev >= 70 and len(reasons) >= 2
+
+
+def test_peg_kernel_local_angles():
+    rng = np.random.default_rng(9)
+    values = rng.standard_normal(3000)
+    xp, fp = np.array([-900.0, -180.0, 540.0]), np.array([0.3, -0.1, 0.2])
+    theta, p = np.empty(721), np.empty(721)
+    tdc = 1440.0 + 240.0
+    i_abs = int(tdc - 360.0)
+    assert _peg_kernel(values, 5, 721, i_abs, 1.0, xp + 1440.0, fp, theta, p, tdc) == -1
+    rt, rp = peg_reference(values, 5, 721, i_abs, 1.0, xp + 1440.0, fp, tdc)
+    np.testing.assert_array_equal(theta, rt)
+    np.testing.assert_array_equal(theta, (i_abs + np.arange(721)) * 1.0 - tdc)
+    np.testing.assert_allclose(p, rp, rtol=0, atol=1e-12)
+
+
+def test_fine_kernel_matches_numpy_reference():
+    from crankpress.process.pressure import _fine_kernel, fine_reference
+    rng = np.random.default_rng(10)
+    # nodes: 3 revolutions of slightly irregular marks at ~1000 rpm; samples at 100 kS/s
+    th = np.arange(0, 1080, 1.0) + rng.uniform(-0.02, 0.02, 1080)
+    tn = th / 6000.0 * (1 + 1e-3 * np.sin(th / 57.0))
+    fs, first = 1e5, 40
+    samples = rng.standard_normal((14000, 4))
+    j0, j1 = 30, 10700
+    t, vals = np.zeros(j1 - j0 + 5), np.zeros((j1 - j0 + 5, 4))
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 5, t, vals)  # rows after a 5-row tail
+    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples, first)
+    assert m == rt.shape[0] == j1 - j0
+    np.testing.assert_array_equal(t[5:5 + m], rt)
+    np.testing.assert_allclose(vals[5:5 + m], rv, rtol=0, atol=1e-12)
+    # samples ending early: only the covered leading points
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples[:3000], first, 0, np.zeros(j1 - j0), np.zeros((j1 - j0, 4)))
+    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples[:3000], first)
+    assert 0 < m == rt.shape[0] < j1 - j0
+    # samples starting after the first point's stencil: -1 (the caller raises)
+    assert _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, 16000, 0, np.zeros(j1 - j0),
+                        np.zeros((j1 - j0, 4))) == -1
+    assert fine_reference(th, tn, j0, j1, 0.1, fs, samples, 16000) == -1
