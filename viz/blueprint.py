@@ -70,8 +70,26 @@ def _window(timeline: str, deg: int):
                                 end=rrb.TimeRangeBoundary.cursor_relative())
 
 
+def _everything(*timelines: str) -> list:
+    """Show the whole of each timeline (per-cycle figures: every cycle at once)."""
+    return [rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+            for t in timelines]
+
+
+def _whole_axis():
+    """An x axis of its own showing every cycle (not linked to the crank-angle window views)."""
+    import rerun.blueprint.archetypes as rba
+    import rerun.blueprint.components as rbc
+    from rerun.encodings import TimeRange
+
+    return rba.TimeAxis(link=rbc.LinkAxis.Independent,
+                        view_range=TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                             end=rrb.TimeRangeBoundary.infinite()))
+
+
 def _engine_tab(window_deg: int, model: bool, provenance, n_cylinders: int) -> rrb.Container:
     angle = _window(P.CRANK_ANGLE, window_deg)
+    whole = _everything(P.CRANK_ANGLE, P.CYCLE, P.TIME)
     kin = rrb.Vertical(
         rrb.TimeSeriesView(name="Crank speed, rad/s", origin=P.KINEMATICS,
                            contents=P.KIN_OMEGA, time_ranges=angle),
@@ -79,16 +97,16 @@ def _engine_tab(window_deg: int, model: bool, provenance, n_cylinders: int) -> r
                            contents=P.KIN_ALPHA, time_ranges=angle),
     )
     pressure = [rrb.TimeSeriesView(name="Cylinder pressures, bar", origin=P.PRESSURE, time_ranges=angle)]
-    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES,
+    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES, time_ranges=whole, axis_x=_whole_axis(),
                                     contents=[P.cycle_metric(k, "pmax_bar") for k in range(1, n_cylinders + 1)])]
     if model:
         pressure.append(rrb.TimeSeriesView(name="Target vs reconstructed, bar", origin=P.MODEL,
                                            contents=[P.MODEL_TARGET, P.MODEL_PREDICTED], time_ranges=angle))
         per_cycle += [
             rrb.TimeSeriesView(name="Pmax error per cycle, %", origin=P.MODEL_ERROR,
-                               contents=P.MODEL_ERROR_PMAX),
+                               contents=P.MODEL_ERROR_PMAX, time_ranges=whole, axis_x=_whole_axis()),
             rrb.TimeSeriesView(name="Angle-of-Pmax error per cycle, deg", origin=P.MODEL_ERROR,
-                               contents=P.MODEL_ERROR_ANGLE),
+                               contents=P.MODEL_ERROR_ANGLE, time_ranges=whole, axis_x=_whole_axis()),
         ]
     return rrb.Horizontal(
         kin,
