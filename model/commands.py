@@ -243,7 +243,7 @@ def add_study(sub) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  crankpress study                      # the full study, ~15 min on 2 cores\n"
+            "  crankpress study                      # the full study, ~13 min on 2 cores\n"
             "  crankpress study --quick -o /tmp/r.md --work-dir /tmp/study   # smoke test, seconds"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -251,12 +251,12 @@ def add_study(sub) -> None:
     p.add_argument("-o", "--output", type=Path, default=Path("docs/results.md"), help="report (default docs/results.md)")
     p.add_argument("--work-dir", type=Path, default=Path("recordings/study"),
                    help="folder of the recordings (default recordings/study; existing files are reused)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default 500)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default 1000)")
     p.add_argument("--cycles", type=int, default=None, help="cycles per recorded test point (default 400)")
     p.add_argument("--train-cycles", type=int, default=None,
                    help="single-point training cycles, presented in rotating blocks of 10 (default 100)")
     p.add_argument("--seeds", type=lambda t: tuple(int(x) for x in t.split(",")), default=None,
-                   help="seeds of the spread of the key rows, comma list (default 0,1,2)")
+                   help="seeds of the spread of the key rows, comma list (default 0,1,2,3,4,5)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes, each single-threaded (default 2)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")

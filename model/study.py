@@ -48,7 +48,7 @@ class StudySettings:
     work_dir: str = "recordings/study"
     output: str = "docs/results.md"
     cycles: int = 400                 # cycles per recorded test point
-    epochs: int = 500
+    epochs: int = 1000
     hidden: int = 24
     input_delay: int = 6
     output_delay: int = 6
@@ -59,7 +59,7 @@ class StudySettings:
     schedule: str = "rotate"
     val_cycles: int = 40
     test_from: int = 150              # first test cycle at the training point
-    seeds: tuple = (0, 1, 2)          # seed-to-seed spread of the key rows (simulator and weights)
+    seeds: tuple = (0, 1, 2, 3, 4, 5)  # seed-to-seed spread of the key rows (simulator and weights)
     train_point: tuple = (1000.0, 10.0)
     test_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (1500.0, 10.0))
     grid_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (2000.0, 10.0), (2000.0, 20.0))
@@ -103,6 +103,24 @@ def recording_points(s: StudySettings) -> list:
     return out
 
 
+def pipeline_fingerprint(calibration_file) -> str:
+    """Short hash of the processing code (``crankpress.process`` sources) and the calibration.
+
+    Part of the processed file names, so a changed pipeline gets fresh processed files
+    instead of silently reusing ones made by older code (nothing is overwritten).
+    """
+    import hashlib
+
+    from .. import process
+
+    h = hashlib.sha256()
+    for f in sorted(Path(process.__file__).parent.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    h.update(Path(calibration_file).read_bytes())
+    return h.hexdigest()[:8]
+
+
 def prepare_recordings(s: StudySettings, progress=None) -> dict:
     """Record, calibrate and process what is missing; returns {(rpm, Nm, seed): processed path}.
 
@@ -121,10 +139,11 @@ def prepare_recordings(s: StudySettings, progress=None) -> dict:
     if not enc.exists():
         _write_new(enc, lambda p: calibrate_recording(coast).save(p))
     cal = EncoderCalibration.load(enc)
+    fp = pipeline_fingerprint(enc)
     out = {}
     for rpm, nm, seed in recording_points(s):
         stem = _tp_stem(rpm, nm, seed, s.cycles)
-        raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed.mcap"
+        raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed_{fp}.mcap"
         if not raw.exists():
             _write_new(raw, lambda p: record(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p,
                                              progress=False))
@@ -155,8 +174,12 @@ ROWS = {
     "alpha": ("processed acceleration", ("alpha",), None),
     "omega": ("velocity", ("omega",), None),
     "va": ("velocity + acceleration", ("alpha", "omega"), None),
+    "va_paper": ("velocity + acceleration, paper protocol (one block repeated)", ("alpha", "omega"), None),
 }
-KEY_ROWS = ("va", "synth24")
+#: Rows run with every seed (the seed-to-seed spread).
+KEY_ROWS = ("va", "synth24", "va_paper")
+#: Rows trained by the paper's protocol: the first block_cycles cycles presented every epoch.
+PAPER_PROTOCOL = ("va_paper",)
 MULTI = ("multi", "multi-condition, velocity + acceleration", ("alpha", "omega"))
 
 
@@ -172,10 +195,12 @@ class Job:
 def plan(s: StudySettings) -> list:
     """Training runs of the study, longest first (they are spread over workers)."""
     jobs = [Job("multi", s.seeds[0], tuple(s.grid_test_points) + tuple(s.grid_points))]
-    for key in ("va", "synth24", "alpha", "omega", "synth8"):
+    for key in ("va", "synth24", "alpha", "omega", "synth8", "va_paper"):
         jobs.append(Job(key, s.seeds[0], tuple(s.test_points)))
     for seed in s.seeds[1:]:
         for key in KEY_ROWS:
+            if key in PAPER_PROTOCOL and seed not in s.seeds[:3]:
+                continue  # the comparison row: three seeds are enough
             jobs.append(Job(key, seed, (tuple(s.train_point),)))
     return jobs
 
@@ -248,6 +273,8 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         home = None
     else:
         _, inputs, hidden = ROWS[job.key]
+        if job.key in PAPER_PROTOCOL:
+            s = replace(s, train_cycles=s.block_cycles, schedule="repeat")
         cs = cycles_at(*s.train_point, job.seed)
         if s.train_cycles + s.val_cycles > s.test_from or s.test_from >= len(cs):
             raise ValueError(f"{len(cs)} cycles cannot hold {s.train_cycles} training + {s.val_cycles} validation "
@@ -319,6 +346,7 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
                     bar.set_postfix_str(f"{r['job']['key']} seed {r['job']['seed']} done")
                     bar.update(1)
     study = {"settings": asdict(s), "results": out, "recordings_s": t_rec,
+             "processed_files": sorted(Path(p).name for p in paths.values()),
              "total_s": time.perf_counter() - t0, "machine": _machine()}
     text = write_report(study)
     Path(s.output).parent.mkdir(parents=True, exist_ok=True)
@@ -422,11 +450,15 @@ def acceptance(study) -> list:
     for seed in seeds:
         p, t, c, s2p, s2t, mse = figs("va", seed)
         a = figs("va", seed, "average cycle")
+        bias = [_val(_result_at(_find(study, "va", seed), *tp)["summaries"][m], k, "mean")
+                for m in ("RAGD", "average cycle") for k in ("pmax_err_pct", "theta_err_deg")]
         better = p < a[0] and t < a[1] and s2p < a[3] and s2t < a[4] and mse < a[5]
         rows.append((f"velocity + acceleration (record -> process), 1000/10, seed {seed}: <= 5 % / <= 2 deg / corr >= 0.8, "
-                     "better than the average cycle on every figure",
+                     "better than the average cycle on every figure (mean abs and 2s of Pmax and angle errors, MSE)",
                      f"{p:.2f} % / {t:.2f} deg / {c:.3f} (average cycle {a[0]:.2f} % / {a[1]:.2f} deg, 2s {a[3]:.1f} % / "
-                     f"{a[4]:.1f} deg, MSE {a[5]:.2f}; RAGD 2s {s2p:.1f} % / {s2t:.1f} deg, MSE {mse:.2f})",
+                     f"{a[4]:.1f} deg, MSE {a[5]:.2f}; RAGD 2s {s2p:.1f} % / {s2t:.1f} deg, MSE {mse:.2f}; bias, not "
+                     f"counted: RAGD {bias[0]:+.2f} % / {bias[1]:+.2f} deg, average cycle {bias[2]:+.2f} % / "
+                     f"{bias[3]:+.2f} deg)",
                      p <= 5 and t <= 2 and c >= 0.8 and better))
     jr = _find(study, "multi", seeds[0])
     if jr is not None:
@@ -452,13 +484,14 @@ def _spread_rows(study):
     lines = ["| row | method | " + " | ".join(c[0] for c in _COLS) + " |",
              "|---|---|" + "---|" * len(_COLS)]
     for key in KEY_ROWS:
+        have = [sd for sd in seeds if _find(study, key, sd) is not None]
         for m in METHODS:
             cells = []
             for _, k, sub, f in _COLS:
-                v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"][m], k, sub) for sd in seeds])
+                v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"][m], k, sub) for sd in have])
                 cells.append("-" if not np.all(np.isfinite(v)) else
                              f"{f.format(v.mean())} ({f.format(v.min())} .. {f.format(v.max())})")
-            lines.append(f"| {_label(key)} | {m} | " + " | ".join(cells) + " |")
+            lines.append(f"| {_label(key)} (seeds {','.join(map(str, have))}) | {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -489,7 +522,7 @@ def write_report(study) -> str:
     L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, mean |Pmax err| % / mean |theta err| deg / corr Pmax\n")
     L.append("| model | trained on | tested at | cycles | RAGD | teacher forced | physical inverse | average cycle |")
     L.append("|---|---|---|---|---|---|---|---|")
-    order = ["synth8", "synth24", "alpha", "omega", "va", "multi"]
+    order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
     for key in order:
         jr = _find(study, key, seeds[0])
         if jr is None:
@@ -541,6 +574,8 @@ def write_report(study) -> str:
     for key in KEY_ROWS:
         for sd in seeds:
             jr = _find(study, key, sd)
+            if jr is None:
+                continue
             r = _result_at(jr, *s["train_point"])
             sm, av = r["summaries"]["RAGD"], r["summaries"]["average cycle"]
             L.append(f"| {_label(key)} | {sd} | {jr['best_epoch']} | {_val(sm, 'pmax_err_pct', 'mean_abs'):.2f} | "
@@ -568,7 +603,9 @@ def write_report(study) -> str:
              "Teacher forced: the same trainer, rates, epochs and selection.")
     L.append(f"* Single-point protocol: training cycles 0..{s['train_cycles'] - 1} of the 1000 rpm 10 Nm recording "
              f"({s['train_cycles'] // s['block_cycles']} blocks, presented in turn), validation cycles "
-             f"{s['train_cycles']}..{s['train_cycles'] + s['val_cycles'] - 1}, test cycles {s['test_from']}..end. At "
+             f"{s['train_cycles']}..{s['train_cycles'] + s['val_cycles'] - 1}, test cycles {s['test_from']}..end "
+             f"(paper-protocol row: training cycles 0..{s['block_cycles'] - 1}, the one block presented every epoch, "
+             f"validation {s['block_cycles']}..{s['block_cycles'] + s['val_cycles'] - 1}, the same test cycles). At "
              "the other test points every cycle is scored (the model never saw those recordings). The closed "
              "loop runs over the whole recording from zero state; only the scored cycles count.")
     L.append(f"* Multi-condition: training on {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_points'])}; "
@@ -580,6 +617,12 @@ def write_report(study) -> str:
     L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
              f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "
              f"scoring): {runs}.")
+    files = study.get("processed_files", [])
+    if files:
+        fp = files[0].rsplit("_", 1)[-1].split(".")[0]
+        L.append(f"* Processed files (`*_processed_<fingerprint>.mcap`, fingerprint {fp} = hash of the "
+                 "`crankpress.process` sources and the encoder calibration, so changed processing code "
+                 "gets fresh files): " + ", ".join(f"`{f}`" for f in files) + ".")
     L.append(f"* Machine: {study['machine']}.")
     L.append(f"* Raw numbers: `{Path(s['output']).with_suffix('.json').name}` beside this file.\n")
     return "\n".join(L) + "\n"

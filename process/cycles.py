@@ -187,12 +187,32 @@ def _put(buf: _Buf, tr: AngleTrace) -> _Buf:
             store[:, :live] = buf.store[:, r:r + live]
             store_t[:live] = buf.store_t[r:r + live]
         written, store_first, row_end = np.array([live], np.int64), first, live
-    store[:, row_end:row_end + gap] = np.nan
-    store_t[row_end:row_end + gap] = np.nan
-    store[:, row_end + gap:row_end + add] = vals.T
-    store_t[row_end + gap:row_end + add] = t
+    _put_rows(store, store_t, row_end, gap, vals, t)
     written[0] = row_end + add
     return _Buf(buf.step_deg, first, row_end + add - (first - store_first), store_first, store, store_t, written)
+
+
+@numba.njit(cache=True)
+def _put_rows(store, store_t, row, gap, vals, t):
+    """``gap`` NaN columns at ``row``, then ``vals`` (n, n_ch) transposed and ``t`` (n,)."""
+    for g in range(gap):
+        store_t[row + g] = np.nan
+        for c in range(store.shape[0]):
+            store[c, row + g] = np.nan
+    base = row + gap
+    for c in range(store.shape[0]):
+        for i in range(vals.shape[0]):
+            store[c, base + i] = vals[i, c]
+    for i in range(t.shape[0]):
+        store_t[base + i] = t[i]
+
+
+def put_rows_reference(store, store_t, row, gap, vals, t):
+    """Plain-NumPy reference of :func:`_put_rows` (in place)."""
+    store[:, row:row + gap] = np.nan
+    store_t[row:row + gap] = np.nan
+    store[:, row + gap:row + gap + vals.shape[0]] = vals.T
+    store_t[row + gap:row + gap + t.shape[0]] = t
 
 
 def _trim(buf: _Buf, first: int) -> _Buf:
@@ -349,8 +369,14 @@ def _knot(state: CyclesState, knots: dict, c: int, k: int):
         return knots[(c, k)]
     b = _bdc_deg(state, c, k) - state.phase_deg  # trigger frame
     w = state.config.peg_half_width_deg
-    man = _window_mean(state.fine, state.n_cylinders, b - w, b + w)
-    cyl = _window_mean(state.fine, c, b - w, b + w)
+    buf = state.fine
+    ia, ib = int(round((b - w) / buf.step_deg)), int(round((b + w) / buf.step_deg)) + 1
+    man = cyl = None
+    if ia >= buf.first and ib <= buf.first + buf.length:  # both means over the same window
+        r0, r1 = ia - buf.store_first, ib - buf.store_first
+        mm, mc = _column_mean(buf.store[state.n_cylinders], r0, r1), _column_mean(buf.store[c], r0, r1)
+        man = None if mm != mm else float(mm)
+        cyl = None if mc != mc else float(mc)
     if man is None or cyl is None:
         val = f"intake BDC of cylinder {c + 1} at {b + state.phase_deg:.1f} deg is not covered"
     else:
@@ -359,38 +385,47 @@ def _knot(state: CyclesState, knots: dict, c: int, k: int):
     return val
 
 
+def _knot_arrays(state: CyclesState, knots: dict, c: int, a_deg: float, b_deg: float):
+    """(xp, fp, reason) of the knots pegging cylinder ``c`` over convention angles a..b."""
+    tdc_c = state.config.firing_tdc_deg[c]
+    k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
+    k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
+    vals, reason = [], None
+    for k in range(k0, k1 + 1):
+        v = knots.get((c, k))
+        if v is None:
+            v = _knot(state, knots, c, k)
+        if reason is None and v.__class__ is str:
+            reason = v
+        vals.append(v)
+    if reason is not None:
+        return _NO_KNOTS, _NO_KNOTS, reason
+    return np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k0, k1 + 1)]), np.array(vals), None  # = _bdc_deg
+
+
+_NO_KNOTS = np.zeros(1)
+
+
 def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_deg: float, out=None,
-            theta_sub: float = 0.0):
+            theta_sub: float = 0.0, knot_arrays=None):
     """Pegged pressure of cylinder ``c`` at convention angles a..b (inclusive) on ``buf``.
 
-    Returns (theta_deg - theta_sub, t_s, p_bar, knot offsets) or a reason string; ``out``
-    (optional) receives ``p_bar``.
+    Returns (theta_deg - theta_sub, t_s, p_bar, knot offsets, knot angles) or a reason string; ``out``
+    (optional) receives ``p_bar``; ``knot_arrays`` (optional) the result of
+    :func:`_knot_arrays` for the same angles.
     """
     s = buf.step_deg
     shift = int(round(state.phase_deg / s))
     ia, ib = int(round(a_deg / s)) - shift, int(round(b_deg / s)) - shift + 1
     if ia < buf.first or ib > buf.first + buf.length:
         return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
-    tdc_c = state.config.firing_tdc_deg[c]
-    k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
-    k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
     # (the knots of a cycle that is ready are covered, so evaluating them before the hole
     # check caches the same values as evaluating them later)
-    vals, knot_reason = [], None
-    for k in range(k0, k1 + 1):
-        v = knots.get((c, k))
-        if v is None:
-            v = _knot(state, knots, c, k)
-        if knot_reason is None and v.__class__ is str:
-            knot_reason = v
-        vals.append(v)
-    if knot_reason is None:
-        fp = np.array(vals)
-        xp = np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k0, k1 + 1)])  # = _bdc_deg
-    else:
-        fp = xp = np.zeros(1)
+    xp, fp, knot_reason = knot_arrays if knot_arrays is not None else _knot_arrays(state, knots, c, a_deg, b_deg)
     n = ib - ia
     theta = np.empty(n)
+    if out is not None and out.shape[0] != n:
+        raise AssertionError(f"output of {out.shape[0]} rows for a window of {n}")
     p = np.empty(n) if out is None else out
     r0 = ia - buf.store_first
     bad = _peg_kernel(buf.store[c], r0, n, ia + shift, s, xp, fp, theta, p, theta_sub)
@@ -398,7 +433,7 @@ def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_
         return f"cylinder {c + 1} at {(ia + bad + shift) * s:.1f} deg is not covered (flagged revolution)"
     if knot_reason is not None:
         return knot_reason
-    return theta, buf.store_t[r0:r0 + n], p, fp
+    return theta, buf.store_t[r0:r0 + n], p, fp, xp
 
 
 def _covered_to(state: CyclesState) -> float:
@@ -409,14 +444,39 @@ def _covered_to(state: CyclesState) -> float:
 
 def _cylinder_cycle(state, knots, c, k):
     tdc = CYCLE_DEG * k + state.config.firing_tdc_deg[c]
-    fine = _pegged(state, knots, state.fine, c, tdc - 360.0, tdc + 360.0, theta_sub=tdc)
+    a, b = tdc - 360.0, tdc + 360.0
+    fine = _pegged(state, knots, state.fine, c, a, b, theta_sub=tdc)
     if isinstance(fine, str):
         return fine
-    grid = _pegged(state, knots, state.grid, c, tdc - 360.0, tdc + 360.0, theta_sub=tdc)
+    # the same angles: the same knots (all floats, or fine would have returned a reason)
+    grid = _pegged(state, knots, state.grid, c, a, b, theta_sub=tdc, knot_arrays=(fine[4], fine[3], None))
     if isinstance(grid, str):
         return grid
     i_tdc = int(round(360.0 / state.fine.step_deg))
     return CylinderCycle(k, c + 1, tdc, float(fine[1][i_tdc]), fine[0], fine[2], grid[0], grid[2], fine[3])
+
+
+@numba.njit(cache=True)
+def _merge_owner(theta, base, tdc, half, p_cyl, owner, p_out):
+    """Owner (0-based) of each angle: the cylinder whose firing TDC is within ``half``
+    (local angle ``mod(theta - base - tdc + 360, 720) - 360`` in [-half, half)), and its
+    pressure. No owner -> cylinder 0 (as ``argmax`` of all-False)."""
+    for j in range(theta.shape[0]):
+        o = 0
+        for c in range(tdc.shape[0]):
+            local = ((theta[j] - base) - tdc[c] + 360.0) % 720.0 - 360.0
+            if local >= -half and local < half:
+                o = c
+                break
+        owner[j] = o
+        p_out[j] = p_cyl[j, o]
+
+
+def merge_owner_reference(theta, base, tdc, half, p_cyl):
+    """Plain-NumPy reference of :func:`_merge_owner`: (owner, p)."""
+    local = np.mod(theta[:, None] - base - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
+    owner = np.argmax((local >= -half) & (local < half), axis=1)
+    return owner, p_cyl[np.arange(theta.shape[0]), owner]
 
 
 def _engine_cycle(state, knots, k):
@@ -424,16 +484,18 @@ def _engine_cycle(state, knots, k):
     half = 0.5 * CYCLE_DEG / n
     a = CYCLE_DEG * k + state.config.firing_tdc_deg[0] - half
     s = state.grid.step_deg
-    p_cyl = np.empty((int(round(CYCLE_DEG / s)), n))
+    rows = int(round((a + CYCLE_DEG - s) / s)) - int(round(a / s)) + 1  # the window of _pegged
+    p_cyl = np.empty((rows, n))
     for c in range(n):
         r = _pegged(state, knots, state.grid, c, a, a + CYCLE_DEG - s, p_cyl[:, c])
         if isinstance(r, str):
             return r
         theta, t = r[0], r[1]
-    tdc = np.asarray(state.config.firing_tdc_deg)
-    local = np.mod(theta[:, None] - CYCLE_DEG * k - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
-    owner = np.argmax((local >= -half) & (local < half), axis=1)
-    return EngineCycle(k, theta, t, p_cyl[np.arange(theta.shape[0]), owner], owner + 1, p_cyl)
+    owner = np.empty(rows, np.int64)
+    p = np.empty(rows)
+    _merge_owner(theta, CYCLE_DEG * k, np.asarray(state.config.firing_tdc_deg, dtype=np.float64), half,
+                 p_cyl, owner, p)
+    return EngineCycle(k, theta, t, p, owner + 1, p_cyl)
 
 
 def _advance(state: CyclesState, final: bool):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from .state import evolve
@@ -96,12 +97,31 @@ def kinematics_init(calibration: EncoderCalibration | None = None, *, ppr: int =
 
 
 def _differences(tail_t: np.ndarray, step_rad: float):
-    """Velocity and acceleration at the interior points of a run of grid times."""
+    """Velocity and acceleration at the interior points of a run of grid times (the NumPy
+    reference of :func:`_grid_times_and_differences`)."""
     dt_half = np.diff(tail_t)
     w_half = step_rad / dt_half
     omega = 2.0 * step_rad / (tail_t[2:] - tail_t[:-2])
     alpha = np.diff(w_half) / (0.5 * (tail_t[2:] - tail_t[:-2]))
     return omega, alpha
+
+
+@numba.njit(cache=True)
+def _grid_times_and_differences(node_th, node_t, first_grid, n_new, step, step_rad, tail_in, tail, omega, alpha):
+    """Grid times of ``first_grid .. first_grid + n_new - 1`` appended to ``tail_in`` into
+    ``tail``, and the raw velocity and acceleration at its interior points: the
+    arithmetic of :func:`_lagrange4` and :func:`_differences`."""
+    n_tail = tail_in.shape[0]
+    for i in range(n_tail):
+        tail[i] = tail_in[i]
+    q = np.empty(n_new)
+    for j in range(n_new):
+        q[j] = (first_grid + j) * step
+    _lagrange4(node_th, node_t, q, tail[n_tail:])
+    for i in range(omega.shape[0]):
+        span = tail[i + 2] - tail[i]
+        omega[i] = 2.0 * step_rad / span
+        alpha[i] = (step_rad / (tail[i + 2] - tail[i + 1]) - step_rad / (tail[i + 1] - tail[i])) / (0.5 * span)
 
 
 def _filter_and_emit(state: KinematicsState, t, w_raw, a_raw, first, flush=False):
@@ -174,20 +194,23 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
         last_grid = int(math.floor(nodes_th[-2] / step - 1e-9))  # strictly below the 2nd-last node
         if last_grid < state.next_grid:
             continue
-        g = np.arange(state.next_grid, last_grid + 1) * step
-        tg = np.empty(g.shape[0])
-        _lagrange4(nodes_th, nodes_t, g, tg)
-        tail = np.concatenate((state.tail_t, tg))
-        if tail.shape[0] >= 3:
-            w_raw, a_raw = _differences(tail, step_rad)
-            state = evolve(state, tail_t=tail[-2:], tail_first=state.tail_first + tail.shape[0] - 2)
+        n_new = last_grid + 1 - state.next_grid
+        n_tail = state.tail_t.shape[0]
+        tail = np.empty(n_tail + n_new)
+        n_diff = max(n_tail + n_new - 2, 0)
+        w_raw, a_raw = np.empty(n_diff), np.empty(n_diff)
+        _grid_times_and_differences(nodes_th, nodes_t, state.next_grid, n_new, step, step_rad, state.tail_t,
+                                    tail, w_raw, a_raw)
+        keep = max(int(np.searchsorted(nodes_th, last_grid * step)) - 2, 0)
+        if n_diff:
+            state = evolve(state, tail_t=tail[-2:], tail_first=state.tail_first + n_diff,
+                           node_theta=nodes_th[keep:], node_t=nodes_t[keep:], next_grid=last_grid + 1)
             state, grid = _filter_and_emit(state, tail[1:-1], w_raw, a_raw, 0)
             if grid is not None:
                 outputs.append(grid)
         else:
-            state = evolve(state, tail_t=tail)
-        keep = max(int(np.searchsorted(nodes_th, g[-1])) - 2, 0)
-        state = evolve(state, node_theta=nodes_th[keep:], node_t=nodes_t[keep:], next_grid=last_grid + 1)
+            state = evolve(state, tail_t=tail, node_theta=nodes_th[keep:], node_t=nodes_t[keep:],
+                           next_grid=last_grid + 1)
     return state, outputs
 
 

@@ -175,26 +175,23 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_w
     pmax, u = _poly_max(x, p_bar[lo:hi], degree)
     out[0] = pmax
     out[1] = theta0 + step * i + u * half_width
-    # trapezoids summed in four interleaved partial sums (independent chains)
-    net0 = net1 = net2 = net3 = 0.0
-    n4 = (n - 1) // 4 * 4
-    for j in range(0, n4, 4):
-        net0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-        net1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
-        net2 += 0.5 * (p_bar[j + 2] + p_bar[j + 3]) * (vol[j + 3] - vol[j + 2])
-        net3 += 0.5 * (p_bar[j + 3] + p_bar[j + 4]) * (vol[j + 4] - vol[j + 3])
-    for j in range(n4, n - 1):
-        net0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-    net = (net0 + net1) + (net2 + net3)
-    g0 = g1 = 0.0
-    j = i_gross0
-    while j + 1 < i_gross1 - 1:
-        g0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-        g1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
-        j += 2
-    if j < i_gross1 - 1:
-        g0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-    gross = g0 + g1
+    # trapezoids over three ranges (before, within and after the gross window), each
+    # summed in two interleaved partial sums; net = all three, gross = the middle one
+    sums = np.zeros(3)
+    bounds = (0, max(min(i_gross0, n - 1), 0), max(min(i_gross1 - 1, n - 1), 0), n - 1)
+    for r in range(3):
+        s0 = s1 = 0.0
+        j = bounds[r]
+        stop = max(bounds[r + 1], bounds[r])
+        while j + 1 < stop:
+            s0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+            s1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
+            j += 2
+        if j < stop:
+            s0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
+        sums[r] = s0 + s1
+    gross = sums[1]
+    net = (sums[0] + sums[1]) + sums[2]
     out[2] = net / v_swept
     out[3] = gross / v_swept
     out[4] = (gross - net) / v_swept
@@ -235,14 +232,29 @@ def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = N
     th = cc.theta_local_deg
     n = th.shape[0]
     theta0, step = float(th[0]), float(th[-1] - th[0]) / (n - 1)
-    vol = _volume_table(geometry, theta0, step, n)
-    idx = lambda a: int(np.ceil((a - theta0) / step - 1e-6))  # noqa: E731 - first index >= angle
+    key = (geometry, cfg, theta0, step, n)
+    prep = _PREPARED.get(key)
+    if prep is None:
+        vol = _volume_table(geometry, theta0, step, n)
+        idx = lambda a: int(np.ceil((a - theta0) / step - 1e-6))  # noqa: E731 - first index >= angle
+        prep = (vol, float(cfg.pmax_search_deg[0]), float(cfg.pmax_search_deg[1]),
+                float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree), idx(-180.0), idx(180.0) + 1,
+                idx(cfg.hr_window_deg[0]), idx(cfg.hr_window_deg[1]) + 1, float(cfg.polytropic_n),
+                float(geometry.swept_volume_m3))
+        if len(_PREPARED) > 256:
+            _PREPARED.clear()
+        _PREPARED[key] = prep
+    p = cc.p_bar
+    if p.dtype != np.float64 or not p.flags.c_contiguous:
+        p = np.ascontiguousarray(p, dtype=np.float64)
     out = np.empty(9)
-    _cycle_metrics_kernel(theta0, step, np.ascontiguousarray(cc.p_bar, dtype=np.float64), vol,
-                          cfg.pmax_search_deg[0], cfg.pmax_search_deg[1], cfg.pmax_fit_half_width_deg,
-                          cfg.pmax_fit_degree, idx(-180.0), idx(180.0) + 1, idx(cfg.hr_window_deg[0]),
-                          idx(cfg.hr_window_deg[1]) + 1, cfg.polytropic_n, geometry.swept_volume_m3, out)
-    return CycleMetrics(cc.cycle, cc.cylinder, *(float(v) for v in out))
+    _cycle_metrics_kernel(theta0, step, p, *prep, out)
+    return CycleMetrics(cc.cycle, cc.cylinder, *out.tolist())
+
+
+#: Per-grid constants of :func:`cycle_metrics` (volume table, window indices), by
+#: (geometry, config, theta0, step, n): every cycle of a run shares a few grids.
+_PREPARED: dict = {}
 
 
 def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:

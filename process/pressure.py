@@ -169,7 +169,10 @@ class PressureState:
     sample_rate_hz: float = 0.0
     col: tuple = ()  # column of each output channel in the analogue blocks
     samples_first: int = 0  # ADC sample index of samples[0]
-    samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))
+    samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # raw ADC codes (output columns)
+    code_scale: np.ndarray = field(default_factory=_empty)  # value = code * scale + offset, per column
+    code_offset: np.ndarray = field(default_factory=_empty)
+    scaling: tuple = ()  # the channels' (volts_per_code, volts_offset, unit_per_volt, unit_offset)
     next_sample: int = 0  # expected first_sample of the next analogue block
     node_theta: np.ndarray = field(default_factory=_empty)
     node_t: np.ndarray = field(default_factory=_empty)
@@ -209,6 +212,26 @@ def _interp_samples(samples, first, u, out):
         for c in range(samples.shape[1]):
             out[j, c] = (w0 * samples[k - 1, c] + w1 * samples[k, c]
                          + w2 * samples[k + 1, c] + w3 * samples[k + 2, c])
+
+
+@numba.njit(cache=True)
+def _interp_codes4(codes, first, u, scale, offset, out):
+    """:func:`_interp_samples` (4 channels, unrolled) through raw codes, then ``* scale + offset`` per channel
+    (the same values as :func:`_interp_samples` followed by the scaling)."""
+    a0, a1, a2, a3 = scale[0], scale[1], scale[2], scale[3]
+    b0, b1, b2, b3 = offset[0], offset[1], offset[2], offset[3]
+    for j in range(u.shape[0]):
+        i0 = int(math.floor(u[j]))
+        s = u[j] - i0
+        w0 = -s * (s - 1.0) * (s - 2.0) / 6.0
+        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) / 2.0
+        w2 = -(s + 1.0) * s * (s - 2.0) / 2.0
+        w3 = (s + 1.0) * s * (s - 1.0) / 6.0
+        k = i0 - first
+        out[j, 0] = (w0 * codes[k - 1, 0] + w1 * codes[k, 0] + w2 * codes[k + 1, 0] + w3 * codes[k + 2, 0]) * a0 + b0
+        out[j, 1] = (w0 * codes[k - 1, 1] + w1 * codes[k, 1] + w2 * codes[k + 1, 1] + w3 * codes[k + 2, 1]) * a1 + b1
+        out[j, 2] = (w0 * codes[k - 1, 2] + w1 * codes[k, 2] + w2 * codes[k + 1, 2] + w3 * codes[k + 2, 2]) * a2 + b2
+        out[j, 3] = (w0 * codes[k - 1, 3] + w1 * codes[k, 3] + w2 * codes[k + 1, 3] + w3 * codes[k + 2, 3]) * a3 + b3
 
 
 @numba.njit(cache=True)
@@ -253,19 +276,9 @@ def _fir_decimate4(x, h, ratio, start, n_out, out):
         out[m, 3] = a3
 
 
-@numba.njit(cache=True)
-def _append_samples(old, codes, col, scale_a, offset_a, scale_b, offset_b, out):
-    """``out`` = ``old`` rows, then the physical values of ``codes[:, col[i]]``:
-    ``(code * scale_a + offset_a) * scale_b + offset_b`` per output channel (the
-    arithmetic of :meth:`AnalogBlock.values`)."""
-    n_old = old.shape[0]
-    for i in range(n_old):
-        for c in range(old.shape[1]):
-            out[i, c] = old[i, c]
-    for i in range(codes.shape[0]):
-        for c in range(col.shape[0]):
-            v = np.float64(codes[i, col[c]]) * scale_a[c] + offset_a[c]
-            out[n_old + i, c] = v * scale_b[c] + offset_b[c]
+def _channel_scaling(block: AnalogBlock, col: tuple) -> tuple:
+    return tuple((ch.volts_per_code, ch.volts_offset, ch.unit_per_volt, ch.unit_offset)
+                 for ch in (block.channels[i] for i in col))
 
 
 def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
@@ -275,9 +288,12 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
             col = tuple(block.channel_index(name) for name in cfg.channels)
         except KeyError as exc:
             raise PressureInputError(f"analogue block at sample {block.first_sample}: {exc.args[0]}") from None
+        scaling = _channel_scaling(block, col)
+        scale = np.array([a * c for a, b, c, d in scaling])
+        offset = np.array([b * c + d for a, b, c, d in scaling])
         state = evolve(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
-                        samples=np.zeros((0, len(col))), samples_first=block.first_sample,
-                        next_sample=block.first_sample)
+                       samples=np.zeros((0, len(col)), block.codes.dtype), samples_first=block.first_sample,
+                       next_sample=block.first_sample, code_scale=scale, code_offset=offset, scaling=scaling)
     if block.first_sample != state.next_sample:
         raise PressureInputError(
             f"analogue block starts at sample {block.first_sample}, expected {state.next_sample} "
@@ -287,14 +303,11 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
                                  f"{block.sample_rate_hz} Hz at sample {block.first_sample}")
     if not len(block):
         return state
-    chans = [block.channels[i] for i in state.col]
-    out = np.empty((state.samples.shape[0] + len(block), len(state.col)))
-    _append_samples(state.samples, np.ascontiguousarray(block.codes), np.array(state.col, dtype=np.int64),
-                    np.array([ch.volts_per_code for ch in chans], dtype=np.float64),
-                    np.array([ch.volts_offset for ch in chans], dtype=np.float64),
-                    np.array([ch.unit_per_volt for ch in chans], dtype=np.float64),
-                    np.array([ch.unit_offset for ch in chans], dtype=np.float64), out)
-    return evolve(state, samples=out, next_sample=block.first_sample + len(block))
+    if _channel_scaling(block, state.col) != state.scaling:
+        raise PressureInputError(f"analogue channel scaling changed at sample {block.first_sample}")
+    codes = block.codes
+    new = codes if state.col == tuple(range(codes.shape[1])) else codes[:, list(state.col)]
+    return evolve(state, samples=np.concatenate((state.samples, new)), next_sample=block.first_sample + len(block))
 
 
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
@@ -323,12 +336,14 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
 
 
 @numba.njit(cache=True)
-def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out):
+def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out, scale, offset):
     """Fine grid points ``j0 .. j1 - 1`` into rows ``row0 ..`` of ``t_out`` / ``vals_out``.
 
     Time of each grid angle by :func:`_lagrange4` through the nodes, then the samples
-    by :func:`_interp_samples`, for as many leading points as the samples cover. Returns
-    their number, or -1 when the first point needs samples before ``first``.
+    by :func:`_interp_samples` through the raw codes, scaled ``* scale + offset`` per
+    channel (the cubic reproduces a linear map), for as many leading points as the
+    samples cover. Returns their number, or -1 when the first point needs samples before
+    ``first``.
     """
     nq = j1 - j0
     q = np.empty(nq)
@@ -349,11 +364,18 @@ def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out
         if f > first + n - 3:
             break
         m += 1
-    _interp_samples(samples, first, u[:m], vals_out[row0:row0 + m])
+    out = vals_out[row0:row0 + m]
+    if samples.shape[1] == 4:
+        _interp_codes4(samples, first, u[:m], scale, offset, out)
+    else:
+        _interp_samples(samples, first, u[:m], out)
+        for j in range(m):
+            for c in range(out.shape[1]):
+                out[j, c] = out[j, c] * scale[c] + offset[c]
     return m
 
 
-def fine_reference(th, tn, j0, j1, step, fs, samples, first):
+def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=None):
     """Plain-NumPy reference of :func:`_fine_kernel`: (t, values) of the covered points, or -1."""
     from .interp import lagrange4
     q = np.arange(j0, j1) * step
@@ -370,6 +392,8 @@ def fine_reference(th, tn, j0, j1, step, fs, samples, first):
                   -(s + 1) * s * (s - 2) / 2, (s + 1) * s * (s - 1) / 6], axis=1)
     k = i0 - first
     vals = sum(w[:, i:i + 1] * samples[k - 1 + i] for i in range(4))
+    if scale is not None:
+        vals = vals * scale + offset
     return t[:m], vals
 
 
@@ -403,7 +427,8 @@ def _produce_fine(state: PressureState):
     vals[:row0] = tail
     t[:row0] = tail_t
     first = state.samples_first
-    m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, row0, t, vals)
+    m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, row0, t, vals,
+                     state.code_scale, state.code_offset)
     if m < 0:  # the samples were trimmed away (cannot happen in order)
         raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
     if m == 0:
@@ -431,11 +456,10 @@ def _produce_grid(state: PressureState, buf, bt, first):
         out = np.empty((n_out, buf.shape[1]))
         (_fir_decimate4 if buf.shape[1] == 4 else _fir_decimate)(
             buf, state.fir, ratio, m0 * ratio - half - first, n_out, out)
-        t = bt[np.arange(m0, m1 + 1) * ratio - first]
+        t = bt[m0 * ratio - first:m1 * ratio - first + 1:ratio].copy()
         trace = AngleTrace(m0, cfg.grid_step_deg, t, out, cfg.channels)
         keep = (m1 + 1) * ratio - half - first
-        buf, bt, first = buf[keep:], bt[keep:], first + keep
-        state = evolve(state, next_grid=m1 + 1)
+        return evolve(state, next_grid=m1 + 1, fine_buf=buf[keep:], fine_t=bt[keep:], fine_first=first + keep), trace
     return evolve(state, fine_buf=buf, fine_t=bt, fine_first=first), trace
 
 

@@ -9,7 +9,8 @@ from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
 from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.pressure import PressureConfig, _append_samples, _fir_decimate, _fir_decimate4, grid_fir
+from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate, _fir_decimate4,
+                                         _interp_codes4, _interp_samples, grid_fir, pressure_init, pressure_step)
 from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
 
 
@@ -28,21 +29,34 @@ def test_fir_decimate4_matches_numpy_convolution_and_general_kernel():
         np.testing.assert_allclose(out4[:, c], full[start::ratio][:n_out], atol=1e-12)
 
 
-def test_append_samples_matches_block_values():
+def _block(rng, n=300, first=0, gain=1.0):
+    chans = tuple(AnalogChannel(name, "bar", 10 / 2**15 * (i + 1) * gain, 0.01 * i, 2.5 + i, -0.3 * i)
+                  for i, name in enumerate(("x", "p_cyl2", "p_man", "p_cyl1", "p_cyl3")))
+    codes = rng.integers(-2**15, 2**15, (n, 5)).astype(np.int16)
+    return AnalogBlock(chans, 1e5, first, codes, first / 1e5)
+
+
+def test_interp_codes4_equals_interpolated_block_values():
+    """Interpolating raw codes then scaling = interpolating AnalogBlock.values (to rounding)."""
     rng = np.random.default_rng(6)
-    chans = tuple(AnalogChannel(f"c{i}", "bar", 10 / 2**15 * (i + 1), 0.01 * i, 2.5 + i, -0.3 * i)
-                  for i in range(5))
-    codes = rng.integers(-2**15, 2**15, (300, 5)).astype(np.int16)
-    block = AnalogBlock(chans, 1e5, 0, codes, 0.0)
-    col = np.array([3, 0, 4], dtype=np.int64)
-    old = rng.standard_normal((7, 3))
-    out = np.empty((307, 3))
-    _append_samples(old, codes, col, np.array([chans[i].volts_per_code for i in col]),
-                    np.array([chans[i].volts_offset for i in col]), np.array([chans[i].unit_per_volt for i in col]),
-                    np.array([chans[i].unit_offset for i in col]), out)
-    np.testing.assert_array_equal(out[:7], old)
-    ref = np.column_stack([block.values(chans[i].name) for i in col])
-    np.testing.assert_array_equal(out[7:], ref)
+    block = _block(rng)
+    col = [3, 1, 4, 2]
+    chans = [block.channels[i] for i in col]
+    scale = np.array([c.volts_per_code * c.unit_per_volt for c in chans])
+    offset = np.array([c.volts_offset * c.unit_per_volt + c.unit_offset for c in chans])
+    u = np.sort(rng.uniform(201, 290, 400))
+    got, ref = np.empty((400, 4)), np.empty((400, 4))
+    _interp_codes4(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, got)
+    _interp_samples(np.column_stack([block.values(c.name) for c in chans]), 200, u, ref)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_changed_channel_scaling_is_an_error():
+    rng = np.random.default_rng(7)
+    st, _ = pressure_step(pressure_init(), _block(rng))
+    st, _ = pressure_step(st, _block(rng, first=300))
+    with pytest.raises(PressureInputError, match="scaling changed"):
+        pressure_step(st, _block(rng, first=600, gain=2.0))
 
 
 @pytest.mark.parametrize("xp", [(-900.0, -180.0, 540.0), (-360.05, 0.0, 360.0), (-1000.0, 1000.0),
@@ -128,19 +142,91 @@ def test_fine_kernel_matches_numpy_reference():
     th = np.arange(0, 1080, 1.0) + rng.uniform(-0.02, 0.02, 1080)
     tn = th / 6000.0 * (1 + 1e-3 * np.sin(th / 57.0))
     fs, first = 1e5, 40
-    samples = rng.standard_normal((14000, 4))
+    samples = rng.integers(-2**15, 2**15, (14000, 4)).astype(np.int16)  # raw codes, as the stage keeps them
     j0, j1 = 30, 10700
     t, vals = np.zeros(j1 - j0 + 5), np.zeros((j1 - j0 + 5, 4))
-    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 5, t, vals)  # rows after a 5-row tail
-    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples, first)
+    scale, offset = np.array([1.0, 2.0, 0.5, 1e-3]), np.array([0.0, 1.0, -2.0, 0.3])
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 5, t, vals, scale, offset)  # after a 5-row tail
+    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples, first, scale, offset)
     assert 0 < m == rt.shape[0]
     np.testing.assert_array_equal(t[5:5 + m], rt)
     np.testing.assert_allclose(vals[5:5 + m], rv, rtol=0, atol=1e-12)
     # samples ending early: only the covered leading points
-    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples[:3000], first, 0, np.zeros(j1 - j0), np.zeros((j1 - j0, 4)))
-    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples[:3000], first)
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples[:3000], first, 0, np.zeros(j1 - j0), np.zeros((j1 - j0, 4)),
+                     scale, offset)
+    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples[:3000], first, scale, offset)
     assert 0 < m == rt.shape[0] < 8000
     # samples starting after the first point's stencil: -1 (the caller raises)
     assert _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, 16000, 0, np.zeros(j1 - j0),
-                        np.zeros((j1 - j0, 4))) == -1
+                        np.zeros((j1 - j0, 4)), scale, offset) == -1
     assert fine_reference(th, tn, j0, j1, 0.1, fs, samples, 16000) == -1
+
+
+def test_put_rows_matches_numpy():
+    from crankpress.process.cycles import _put_rows, put_rows_reference
+    rng = np.random.default_rng(11)
+    vals, t = rng.standard_normal((37, 4)), rng.standard_normal(37)
+    for gap in (0, 5):
+        a, at = np.zeros((4, 100)), np.zeros(100)
+        b, bt = np.zeros((4, 100)), np.zeros(100)
+        _put_rows(a, at, 11, gap, vals, t)
+        put_rows_reference(b, bt, 11, gap, vals, t)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(at, bt)
+
+
+@pytest.mark.parametrize("n_tail", [0, 1, 2])
+def test_grid_times_and_differences_match_numpy(n_tail):
+    import math
+    from crankpress.process.interp import lagrange4
+    from crankpress.process.kinematics import _differences, _grid_times_and_differences
+    rng = np.random.default_rng(13)
+    th = np.arange(0, 720, 1.0) + rng.uniform(-0.05, 0.05, 720)
+    tn = th / 6000.0 * (1 + 1e-3 * np.sin(th / 40.0))
+    tail_in = (np.arange(-n_tail, 0) * 1.0 + 5) / 6000.0
+    first, n_new, step = 5, 700, 1.0
+    tail = np.empty(n_tail + n_new)
+    n_diff = max(n_tail + n_new - 2, 0)
+    w, a = np.empty(n_diff), np.empty(n_diff)
+    _grid_times_and_differences(th, tn, first, n_new, step, math.radians(step), tail_in, tail, w, a)
+    ref_tail = np.concatenate((tail_in, lagrange4(th, tn, np.arange(first, first + n_new) * step)))
+    np.testing.assert_array_equal(tail, ref_tail)
+    rw, ra = _differences(ref_tail, math.radians(step))
+    np.testing.assert_array_equal(w, rw)
+    np.testing.assert_array_equal(a, ra)
+
+
+def test_merge_owner_matches_numpy():
+    from crankpress.process.cycles import _merge_owner, merge_owner_reference
+    rng = np.random.default_rng(14)
+    for k, step in ((0, 1.0), (57, 1.0), (3, 0.5)):
+        theta = 720.0 * k - 120.0 + np.arange(int(720 / step)) * step
+        tdc = np.array([0.0, 240.0, 480.0])
+        p_cyl = rng.standard_normal((theta.shape[0], 3))
+        owner, p = np.empty(theta.shape[0], np.int64), np.empty(theta.shape[0])
+        _merge_owner(theta, 720.0 * k, tdc, 120.0, p_cyl, owner, p)
+        ro, rp = merge_owner_reference(theta, 720.0 * k, tdc, 120.0, p_cyl)
+        np.testing.assert_array_equal(owner, ro)
+        np.testing.assert_array_equal(p, rp)
+        assert set(owner) == {0, 1, 2}
+
+
+def test_cycles_buffer_appends_keep_earlier_states_unchanged():
+    """The shared append-only store: branching from an old state never alters another state."""
+    from crankpress.process.cycles import _Buf, _put
+    from crankpress.process.pressure import AngleTrace
+    rng = np.random.default_rng(15)
+
+    def trace(first, n):
+        return AngleTrace(first, 0.1, rng.standard_normal(n), rng.standard_normal((n, 4)), ("a", "b", "c", "m"))
+
+    b0 = _put(_Buf(0.1), trace(0, 100))
+    b1 = _put(b0, trace(100, 50))  # in place
+    v1 = b1.values.copy()
+    b2 = _put(b0, trace(103, 20))  # branch from b0 (with a gap): must not overwrite b1's rows
+    np.testing.assert_array_equal(b1.values, v1)
+    assert b2.end == 123 and np.isnan(b2.values[100:103]).all()
+    b3 = _put(b1, trace(150, 10_000))  # grows into a new store
+    np.testing.assert_array_equal(b3.values[:150], v1)
+    np.testing.assert_array_equal(b1.values, v1)
+    assert b0.length == 100 and b1.length == 150
