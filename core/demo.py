@@ -14,15 +14,19 @@ Recordings already present in the output folder are reused, never overwritten.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from pathlib import Path
 
 EFFORT = {  # epochs, cycles of the training point, cycles of the other points
-    "quick": (150, 200, 100),
-    "normal": (500, 400, 150),
-    "thorough": (800, 600, 300),
+    "quick": (200, 200, 100),
+    "normal": (1000, 400, 150),
+    "thorough": (1500, 600, 400),
 }
+#: Training protocol, as in docs/results.md: 100 training cycles presented in rotating
+#: blocks of 10, the next 40 choose the best epoch, test cycles from 150 on.
+TRAIN_CYCLES, BLOCK_CYCLES, VAL_CYCLES, TEST_FROM = 100, 10, 40, 150
 PAPER = {
     (1000.0, 10.0): "synth. accel. 5.3 % / 1.7 deg; measured accel. ~10 % / 2 deg",
     (1000.0, 20.0): "synth. accel. 7.7 % / 3.8 deg",
@@ -117,7 +121,7 @@ def run_demo(args) -> int:
     for i, (rpm, nm) in enumerate(points):
         cycles = n_train_point if i == 0 else n_other
         path = out / f"sim_{rpm:g}rpm_{nm:g}Nm_{cycles}c_seed{args.seed}.mcap"
-        _record_once(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=cycles, seed=args.seed + i), path, args.quiet)
+        _record_once(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=cycles, seed=args.seed), path, args.quiet)
         raws.append(path)
 
     print("== 2/6 calibrate the encoder from the coast-down")
@@ -137,13 +141,15 @@ def run_demo(args) -> int:
 
     print(f"== 4/6 train RAGD on velocity + acceleration at {points[0][0]:g} rpm {points[0][1]:g} Nm ({epochs} epochs)")
     train_cs = sets[0]
-    split = Split.sequential(len(train_cs), 10, 40)
+    split = Split(np.arange(TRAIN_CYCLES), np.arange(TRAIN_CYCLES, TRAIN_CYCLES + VAL_CYCLES),
+                  np.arange(TEST_FROM, len(train_cs)))
     model_path = out / f"model_va_{args.effort}.json"
     if model_path.exists():
         bundle = load_bundle(model_path)
         print(f"  reusing {model_path} (delete it to train anew)")
     else:
-        ragd = RagdConfig(n_epochs=epochs, seed=args.seed, theta0_deg=cycle_theta0_deg(train_cs))
+        ragd = RagdConfig(n_epochs=epochs, seed=args.seed, theta0_deg=cycle_theta0_deg(train_cs),
+                          cycles_per_epoch=BLOCK_CYCLES, block_schedule="rotate")
         bundle = train_bundle(train_cs, ("alpha", "omega"), split, ragd=ragd,
                               progress=_progress_bar(epochs, args.quiet),
                               provenance={"recording": processed[0].name,
@@ -151,6 +157,8 @@ def run_demo(args) -> int:
                                              for k, v in train_cs.metadata.get("provenance", {}).items()}})
         save_bundle(model_path, bundle)
         print(f"  best epoch {bundle.curves['ragd_best_epoch']} of {epochs}; wrote {model_path}")
+    print(f"  (trained on cycles 0-{TRAIN_CYCLES - 1} in blocks of {BLOCK_CYCLES}, epoch chosen on cycles "
+          f"{TRAIN_CYCLES}-{TRAIN_CYCLES + VAL_CYCLES - 1}, scored from cycle {TEST_FROM} on)")
 
     print("== 5/6 evaluate on unseen cycles")
     tables = []
@@ -165,12 +173,18 @@ def run_demo(args) -> int:
         print(format_table(summaries, "text"))
         if (rpm, nm) in PAPER:
             print(f"  paper at this point: {PAPER[(rpm, nm)]}")
+    results = {"effort": args.effort, "seed": args.seed, "epochs": epochs,
+                "best_epoch": bundle.curves.get("ragd_best_epoch"),
+                "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": summaries}
+                           for (rpm, nm), n, summaries in tables]}
+    (out / "results.json").write_text(json.dumps(results, indent=1))
     print("\npaper's target: Pmax within 4 %, angle of Pmax within +-2 deg; COV of Pmax here ~9 %, so the "
           "average cycle already scores ~7-8 % with no cycle-by-cycle information")
 
     print("\n== 6/6 view")
     _view(args, out, processed[0], bundle, train_cs, split)
-    print(f"\ndone in {time.perf_counter() - t_start:.0f} s; see docs/tutorial.md for the same steps one by one")
+    print(f"\ndone in {time.perf_counter() - t_start:.0f} s; results in {out / 'results.json'}; compare "
+          "docs/results.md (seed-to-seed spread); docs/tutorial.md has the same steps one by one")
     return 0
 
 

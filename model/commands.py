@@ -27,8 +27,8 @@ def add_train(sub) -> None:
         description=(
             "Train the NARX network that reconstructs the merged cylinder pressure from crank "
             "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
-            "training). The first --train-cycles cycles form the block presented every epoch, "
-            "the next --val-cycles choose the best epoch (closed loop), and the remaining, "
+            "training). The first --train-cycles cycles are presented in blocks, one block per "
+            "epoch, the next --val-cycles choose the best epoch (closed loop), and the remaining, "
             "unseen cycles score the model beside three baselines: teacher-forced training of "
             "the same network, the physical inverse of the torque equation and the training "
             "set's average cycle. Writes MODEL.json/.npz (+ baselines and curves), plain data."
@@ -36,6 +36,7 @@ def add_train(sub) -> None:
         epilog=(
             "examples:\n"
             "  crankpress train recordings/nominal_processed.mcap -o models/va\n"
+            "  crankpress train recordings/nominal_processed.mcap --schedule repeat --train-cycles 10 -o models/paper\n"
             "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -48,14 +49,17 @@ def add_train(sub) -> None:
     p.add_argument("--hidden", type=int, default=24, help="hidden neurons (default 24)")
     p.add_argument("--input-delay", type=int, default=6, help="input delays d (default 6)")
     p.add_argument("--output-delay", type=int, default=6, help="fed-back output delays l (default 6)")
-    p.add_argument("--epochs", type=int, default=500, help="epochs (default 500)")
-    p.add_argument("--train-cycles", type=int, default=10,
-                   help="training cycles (default 10); with --schedule repeat they are the one block of every epoch")
-    p.add_argument("--schedule", choices=("repeat", "rotate"), default="repeat",
-                   help="repeat: the same block every epoch (the paper, default); rotate: epoch e presents block "
-                        "e mod n_blocks of the training cycles, blocks of --block-cycles")
+    p.add_argument("--epochs", type=int, default=1000, help="epochs (default 1000)")
+    p.add_argument("--train-cycles", type=int, default=100,
+                   help="training cycles (default 100); with --schedule repeat they are the one block of every epoch")
+    p.add_argument("--schedule", choices=("repeat", "rotate"), default="rotate",
+                   help="rotate (default): epoch e presents block e mod n_blocks of the training cycles, blocks "
+                        "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
+                        "--train-cycles 10); see docs/results.md for both")
     p.add_argument("--block-cycles", type=int, default=10, help="cycles per block with --schedule rotate (default 10)")
     p.add_argument("--val-cycles", type=int, default=40, help="validation cycles for epoch selection (default 40)")
+    p.add_argument("--gap", type=int, default=10,
+                   help="cycles left out between validation and the unseen test cycles (default 10)")
     p.add_argument("--mu", type=float, default=10.0, help="RAGD normalisation constant mu (default 10)")
     p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
@@ -93,7 +97,7 @@ def run_train(args) -> int:
     if args.output.with_suffix(".json").exists():
         raise FileExistsError(f"{args.output.with_suffix('.json')} exists; choose another -o stem")
     cs = load_cycles(args.file)
-    split = Split.sequential(len(cs), args.train_cycles, args.val_cycles)
+    split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
                       n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
     block = args.train_cycles if args.schedule == "repeat" else args.block_cycles

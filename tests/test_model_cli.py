@@ -20,7 +20,7 @@ def trained(tmp_path_factory):
     record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=40, seed=6), d / "run.mcap", progress=False)
     assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
     assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "p.mcap"), "-q"]) == 0
-    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--val-cycles", "10",
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--train-cycles", "10", "--schedule", "repeat", "--val-cycles", "10", "--gap", "0",
                  "--inputs", "alpha_synth", "-q"]) == 0
     return d
 
@@ -63,5 +63,6 @@ def test_predict_writes_reconstruction(trained):
 
 
 def test_train_refuses_existing_model(trained, capsys):
-    assert main(["train", str(trained / "p.mcap"), "-o", str(trained / "m"), "--epochs", "1", "-q"]) == 2
+    assert main(["train", str(trained / "p.mcap"), "-o", str(trained / "m"), "--epochs", "1",
+                 "--train-cycles", "10", "-q"]) == 2
     assert "exists" in capsys.readouterr().err
