@@ -46,7 +46,7 @@ def main() -> None:
             t0 = time.perf_counter()
             viewer = open_job_viewer(argparse.Namespace(viewer=["save", str(rrd)]), "bench")
             process_recording(d / "run.mcap", d / f"s{i}.mcap", calibration=cal, progress=False,
-                              listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False))
+                              listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
             viewer.close()
             t_save.append(time.perf_counter() - t0)
             size = rrd.stat().st_size

@@ -27,6 +27,10 @@ def whole_degrees(theta_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]
     Samples between whole degrees are not logged on this timeline (1 deg resolution).
     """
     theta = np.asarray(theta_deg, dtype=np.float64)
+    if theta.size and theta[0] == int(theta[0]):  # the usual 1-deg grid starting on a whole degree
+        seq = np.arange(int(theta[0]), int(theta[0]) + theta.size, dtype=np.int64)
+        if np.array_equal(theta, seq):
+            return seq, None
     seq = np.rint(theta)
     on_grid = np.abs(theta - seq) < 1e-6
     if on_grid.all():
@@ -72,6 +76,14 @@ class _Pending:
 
     def __init__(self):
         self.series: dict[str, tuple[list, dict]] = {}
+        self.scalars: dict[str, tuple[list, dict]] = {}
+
+    def add_scalar(self, path: str, value: float, indexes: dict) -> None:
+        """One value (per-cycle figures): kept as Python numbers until the flush."""
+        vals, idx = self.scalars.setdefault(path, ([], {k: [] for k in indexes}))
+        vals.append(value)
+        for name, column in idx.items():
+            column.append(indexes[name])
 
     def add(self, path: str, values, indexes: dict) -> None:
         vals, idx = self.series.setdefault(path, ([], {k: [] for k, v in indexes.items() if v is not None}))
@@ -84,6 +96,10 @@ class _Pending:
         for path, (vals, idx) in series.items():
             style(path)
             send_scalars(rec, path, np.concatenate(vals), **{k: np.concatenate(v) for k, v in idx.items()})
+        scalars, self.scalars = self.scalars, {}
+        for path, (vals, idx) in scalars.items():
+            style(path)
+            send_scalars(rec, path, np.array(vals, dtype=np.float64), **{k: np.array(v) for k, v in idx.items()})
 
 
 class _Counter:
@@ -115,6 +131,11 @@ class BlockLogger:
         0 sends every block at once.
     raw_kinematics : bool
         Also log the unfiltered speed and acceleration (``*_raw``).
+    compact : bool
+        Log the angle-grid series (kinematics, pressures) on ``crank_angle`` only, not
+        also on ``time`` / ``cycle``; of the pressures only the merged trace, of the per-cycle
+        figures only Pmax, its angle, net IMEP and MFB50: the live view beside processing
+        (``crankpress view`` of the processed file shows everything).
 
     Examples
     --------
@@ -125,7 +146,8 @@ class BlockLogger:
     """
 
     def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,
-                 trigger_angle_deg: float = 0.0, batch_s: float = 0.5, raw_kinematics: bool = True):
+                 trigger_angle_deg: float = 0.0, batch_s: float = 0.5, raw_kinematics: bool = True,
+                 compact: bool = False):
         if adc_stride < 1:
             raise ValueError(f"adc_stride must be >= 1, got {adc_stride}")
         self.rec = rec
@@ -134,6 +156,7 @@ class BlockLogger:
         self.trigger_angle_deg = float(trigger_angle_deg)
         self.batch_s = float(batch_s)
         self.raw_kinematics = bool(raw_kinematics)
+        self.compact = bool(compact)
         self.style = Styler(rec)
         self._pending = _Pending()
         self._flushed_at_s = None
@@ -239,17 +262,19 @@ class BlockLogger:
         if self.raw_kinematics:
             series += [(P.KIN_OMEGA_RAW, b.omega_raw_rad_s), (P.KIN_ALPHA_RAW, b.alpha_raw_rad_s2)]
         for path, values in series:
-            self._send(path, pick(values), time_s=t_s, crank_angle=angle)
+            self._send(path, pick(values), time_s=None if self.compact else t_s, crank_angle=angle)
 
     def _grid(self, theta0_deg: float, step_deg: float, n: int):
         return whole_degrees(theta0_deg + np.arange(n) * step_deg)
 
     def _pressure(self, b: B.CylinderPressure) -> None:
+        if self.compact:  # the merged trace shows the firing cylinder; `crankpress view` shows all
+            return
         p = np.asarray(b.pressure_bar)
         angle, keep = self._grid(b.theta0_deg, b.step_deg, p.shape[0])
         if keep is not None:
             p = p[keep]
-        cycle = np.full(len(angle), b.cycle, dtype=np.int64)
+        cycle = None if self.compact else np.full(len(angle), b.cycle, dtype=np.int64)
         for c in range(p.shape[1]):
             self._send(P.cylinder_pressure(c + 1), p[:, c], crank_angle=angle, cycle=cycle)
 
@@ -258,14 +283,15 @@ class BlockLogger:
         angle, keep = self._grid(b.theta0_deg, b.step_deg, p.shape[0])
         if keep is not None:
             p = p[keep]
-        self._send(P.PRESSURE_MERGED, p, crank_angle=angle, cycle=np.full(len(angle), b.cycle, dtype=np.int64))
+        cycle = None if self.compact else np.full(len(angle), b.cycle, dtype=np.int64)
+        self._send(P.PRESSURE_MERGED, p, crank_angle=angle, cycle=cycle)
 
     def _cycle_metrics(self, b: B.CycleMetrics) -> None:
         root = P.CYCLES if b.source == "measured" else f"{P.MODEL_CYCLES}/{b.source}"
-        angle = int(np.rint(b.firing_tdc_deg))
-        for field in P.CYCLE_FIELDS:
-            self._send(P.cycle_metric(b.cylinder, field, root), [getattr(b, field)], time_s=[b.time_s],
-                       crank_angle=[angle], cycle=[b.cycle])
+        indexes = {"time_s": b.time_s, "crank_angle": int(round(b.firing_tdc_deg)), "cycle": b.cycle}
+        add = self._pending.add_scalar
+        for field in (P.CYCLE_FIELDS_COMPACT if self.compact else P.CYCLE_FIELDS):
+            add(P.cycle_metric(b.cylinder, field, root), getattr(b, field), indexes)
 
     # -- simulator truth (opt-in) --------------------------------------------------
     def _truth_kinematics(self, b: B.TruthKinematics) -> None:

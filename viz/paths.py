@@ -46,6 +46,8 @@ CYCLES = "/cycles"
 #: CycleMetrics fields logged per cylinder and cycle.
 CYCLE_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
                 "mfb10_deg", "mfb50_deg", "mfb90_deg")
+#: The per-cycle figures logged in compact mode (beside processing).
+CYCLE_FIELDS_COMPACT = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "mfb50_deg")
 
 
 def cylinder_pressure(cylinder: int) -> str:
