@@ -72,6 +72,11 @@ def add_record(sub) -> None:
                    help="stop when no frame arrived for this long, s (default 2)")
     g.add_argument("--daq-config", type=Path, help="NI-DAQmx task configuration (TOML, docs/importing.md)")
     add_layout_arguments(p)
+    g = p.add_argument_group("live processing")
+    g.add_argument("--process", action="store_true",
+                   help="run the processing chain block by block beside the recording and write "
+                        "its derived topics to <output>_processed.mcap (and to the viewer)")
+    g.add_argument("--encoder", type=Path, help="encoder calibration for --process (from `crankpress calibrate`)")
     from ..viz.commands import add_viewer_argument
 
     add_viewer_argument(p)
@@ -95,6 +100,25 @@ def _make_source(args):
     return cls(config, speed_rpm=args.rpm, load_nm=args.load, cycles=args.cycles, seed=args.seed, mode=mode)
 
 
+def _live_processing(args, source, out, viewer_listeners):
+    """The pipeline as a listener writing a derived recording beside the raw one."""
+    from ..process.calibration import EncoderCalibration
+    from ..process.live import LivePipeline
+    from ..process.pipeline import PipelineConfig
+    from .recorder import Recorder
+
+    cal = EncoderCalibration.load(args.encoder) if args.encoder else None
+    meta = source.metadata()
+    config = PipelineConfig.from_metadata(meta, calibration=cal)
+    derived_path = out.with_name(out.stem + "_processed.mcap")
+    keep = {k: v for k, v in meta.items() if k in ("engine", "sensors", "test_point", "simulator", "seed")}
+    keep["provenance"] = {"source_recording": out.name, "live": True,
+                          "encoder_calibration": cal.source if cal else "none (nominal 1 deg marks)"}
+    attachments = [("encoder.json", "application/json", cal.to_json().encode())] if cal else []
+    derived = Recorder(derived_path, keep, attachments, overwrite=args.overwrite)
+    return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
+
+
 def run_record(args) -> int:
     from .record import record
 
@@ -107,9 +131,17 @@ def run_record(args) -> int:
 
     source = _make_source(args)
     viewer = open_job_viewer(args, out.name, raw=True)
+    listeners = block_listener(viewer, adc_stride=10)
+    live = derived = None
+    if getattr(args, "process", False):
+        live, derived = _live_processing(args, source, out, listeners)
+        listeners = [live]
     with source:
-        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet,
-                         listeners=block_listener(viewer, adc_stride=10))
+        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners)
+    if live is not None:
+        live.finish()
+        derived.close()
+        print(f"live processing wrote {derived.path}: " + ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items())))
     if viewer is not None:
         viewer.close()
     size = out.stat().st_size

@@ -68,3 +68,15 @@ def test_process_refuses_to_overwrite_and_bad_input(files, capsys):
     assert "exists" in capsys.readouterr().err
     assert main(["process", str(files / "out.mcap"), "-o", str(files / "again.mcap"), "-q"]) == 2
     assert "no raw encoder topics" in capsys.readouterr().err
+
+
+def test_record_with_live_processing_equals_offline(files, tmp_path):
+    raw = tmp_path / "live.mcap"
+    assert main(["record", "--rpm", "1000", "--load", "10", "--cycles", "24", "--seed", "3", "-q",
+                 "--process", "--encoder", str(files / "enc.json"), "-o", str(raw)]) == 0
+    live = load_cycles(tmp_path / "live_processed.mcap")
+    offline = load_cycles(files / "out.mcap")
+    assert open_recording(tmp_path / "live_processed.mcap").metadata["provenance"]["live"] is True
+    assert np.array_equal(live.cycles, offline.cycles)
+    for f in ("omega_rad_s", "alpha_rad_s2", "merged_bar", "pressure_bar"):
+        assert getattr(live, f).tobytes() == getattr(offline, f).tobytes(), f
