@@ -1,0 +1,366 @@
+"""The production-wheel path: 60-2 tooth times -> missing-tooth sync -> revolutions.
+
+A production crank wheel carries ``teeth - missing`` teeth (58 on a 60-2 wheel) at a
+nominal pitch of ``360 / teeth`` deg, with a gap of ``missing + 1`` pitches after the last
+one. The ECU (or a capture board) latches every tooth with a free-running timer and
+numbers the teeth it sends (:class:`~crankpress.acquire.blocks.ToothBlock`; over CAN,
+:mod:`crankpress.acquire.can_stream`). This stage
+
+* unwraps the timer into int64 ticks since the first tooth (wrap-safe);
+* finds the gap twice, independently: from the ``gap`` flags the device sends, and from
+  the interval ratio (the interval into the first tooth after the gap is ``missing + 1``
+  = 3 pitches, so ``dt[i] / dt[i-1] > GAP_RATIO`` = 2);
+* synchronises on the first tooth where both agree, and from then on counts teeth by
+  their sequence numbers: revolution ``r`` holds the teeth ``seq0 + 58 r .. + 57``
+  (tooth 0 = the first tooth after the gap) and ends at the next tooth 0;
+* checks every tooth of every revolution, including the closing tooth 0 of the next:
+  flag and ratio must both say "gap" exactly at tooth 0, every interval must lie within
+  ``GLITCH_RATIO`` of its expected ratio to the previous one (3 at tooth 0, 1/3 at tooth
+  1, else 1), and no tooth may be lost (a gap in the sequence numbers). A revolution
+  that fails is flagged with the reason and excluded; it is never repaired. A fault on a
+  tooth 0 touches the revolutions on both sides of it; any other fault, exactly one.
+* resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
+  missed or added an edge): the revolutions around the slip are flagged.
+
+The output is a :class:`~crankpress.process.revolutions.Revolutions` with
+``mark_ticks[i, p]`` the time of tooth ``p`` (int64 ticks since the first tooth), so the
+encoder path's kinematics stage runs on it unchanged (:func:`tooth_kinematics_init`).
+
+Stage contract: ``teeth_step(state, block) -> (state, Revolutions)``, pure; the output
+does not depend on how the tooth stream is split into blocks.
+
+Limitation: unwrapping assumes less than one timer period between consecutive received
+teeth (24-bit classic CAN frames at 10 MHz: 1.68 s); a longer loss cannot be bridged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from ..acquire.blocks import ToothBlock
+from .calibration import EncoderCalibration
+from .edges import _unwrap
+from .kinematics import KinematicsState, kinematics_init
+from .revolutions import Revolutions
+from .state import evolve
+
+__all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
+           "GAP_RATIO", "GLITCH_RATIO", "ToothStreamError"]
+
+#: An interval longer than this factor times the previous one is the gap (3x nominal).
+GAP_RATIO = 2.0
+#: An interval ratio further than this factor from its expected value is a glitch.
+GLITCH_RATIO = 1.5
+
+# fault codes of a revolution (the first fault found is reported)
+OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
+# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution
+C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS = range(10)
+N_CARRY = 10
+
+
+class ToothStreamError(ValueError):
+    """Tooth blocks that cannot belong to one stream (overlap, wrong wheel)."""
+
+
+@dataclass(frozen=True)
+class TeethState:
+    """Carried between tooth blocks (pass it back in; never mutated).
+
+    ``carry`` holds the previous two teeth, the sync (``seq0``: sequence number of tooth
+    0 of revolution 0, -1 before sync) and the open revolution's fault; ``row`` the ticks
+    of the open revolution's teeth (-1 where not yet seen or lost).
+    """
+
+    teeth: int = 60
+    missing: int = 2
+    timer_hz: float | None = None
+    bits: int | None = None
+    origin_raw: int | None = None  # raw timer value of the first tooth (= tick 0)
+    last_raw: int = 0
+    last_ticks: int = 0
+    next_tooth: int = -1  # expected sequence number of the next tooth (-1: none seen)
+    carry: np.ndarray = field(default_factory=lambda: _fresh_carry())
+    carry_x: float = 0.0  # ratio that caused the open revolution's fault
+    row: np.ndarray = field(default_factory=lambda: np.full(58, -1, np.int64))
+
+    @property
+    def present(self) -> int:
+        """Teeth per revolution (58 on a 60-2 wheel)."""
+        return self.teeth - self.missing
+
+    @property
+    def synced(self) -> bool:
+        return int(self.carry[C_SEQ0]) >= 0
+
+    @property
+    def slips(self) -> int:
+        """Resynchronisations so far (the wheel count slipped)."""
+        return int(self.carry[C_SLIPS])
+
+
+def _fresh_carry() -> np.ndarray:
+    c = np.zeros(N_CARRY, np.int64)
+    c[[C_S1, C_S2, C_SEQ0]] = (-10, -10, -1)
+    return c
+
+
+def teeth_init(teeth: int = 60, missing: int = 2) -> TeethState:
+    """Fresh state for a ``teeth - missing`` wheel (default 60-2)."""
+    if not (teeth >= 8 and 1 <= missing <= teeth // 4):
+        raise ValueError(f"need teeth >= 8 and 1 <= missing <= teeth/4, got {teeth}-{missing}")
+    return TeethState(teeth=teeth, missing=missing, row=np.full(teeth - missing, -1, np.int64))
+
+
+@numba.njit(cache=True)
+def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, gap_ratio, glitch_ratio):
+    """Fault code of one tooth at wheel position ``p`` (0 = first after the gap)."""
+    if have_ratio and d1 <= 0:
+        return NONINC
+    if (g == 1) != (p == 0):
+        return FLAG
+    if have_ratio:
+        if (ratio > gap_ratio) != (p == 0):
+            return RATIO
+        e = 1.0
+        if p == 0:
+            e = n_missing + 1.0
+        elif p == 1:
+            e = 1.0 / (n_missing + 1.0)
+        x = ratio / e
+        if x > glitch_ratio or x < 1.0 / glitch_ratio:
+            return GLITCH
+    return OK
+
+
+@numba.njit(cache=True)
+def _emit(c, cx, row, end, out_i, index, start, stop, code, pos, xr, n_have, marks):
+    """Close the open revolution into output row ``out_i``."""
+    index[out_i] = c[C_REV]
+    start[out_i] = row[0]
+    stop[out_i] = end
+    code[out_i] = c[C_CODE]
+    pos[out_i] = c[C_POS]
+    xr[out_i] = cx[0]
+    n_have[out_i] = c[C_NHAVE]
+    if c[C_CODE] == OK:
+        for k in range(row.shape[0]):
+            marks[out_i, k] = row[k]
+    return out_i + 1
+
+
+@numba.njit(cache=True)
+def _open(c, cx, row, rev, f, p, x):
+    """Start revolution ``rev`` with fault ``f`` (at tooth ``p``, ratio ``x``)."""
+    c[C_REV] = rev
+    c[C_CODE] = f
+    c[C_POS] = p
+    cx[0] = x
+    c[C_NHAVE] = 0
+    for k in range(row.shape[0]):
+        row[k] = -1
+
+
+@numba.njit(cache=True)
+def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
+                index, start, stop, code, pos, xr, n_have, marks):
+    """Missing-tooth sync and revolution checks over consecutive received teeth.
+
+    ``seq`` / ``ticks`` / ``gap``: sequence numbers (increasing, gaps = lost teeth),
+    int64 ticks and device gap flags. ``c`` / ``cx`` / ``row`` carry the state (updated
+    in place). Completed revolutions go to the output rows; returns their number.
+    """
+    n_rev = row.shape[0]
+    n_out = 0
+    for i in range(seq.shape[0]):
+        s, t, g = seq[i], ticks[i], gap[i]
+        have = s - 1 == c[C_S1] and c[C_S1] - 1 == c[C_S2]
+        d1 = t - c[C_T1]
+        ratio = 0.0
+        if have:
+            d0 = c[C_T1] - c[C_T2]
+            ratio = d1 / d0 if d0 > 0 else np.inf
+        if c[C_SEQ0] < 0:  # not synchronised: both indicators must agree on a gap
+            if g == 1 and have and d1 > 0 and ratio > gap_ratio and np.isfinite(ratio):
+                c[C_SEQ0] = s
+                _open(c, cx, row, 0, OK, 0, 0.0)
+                row[0] = t
+                c[C_NHAVE] = 1
+        else:
+            expected = c[C_S1] + 1
+            if s > expected:  # teeth expected .. s-1 lost
+                if c[C_CODE] == OK:
+                    c[C_CODE], c[C_POS], cx[0] = LOST, s - expected, 0.0
+                while s > c[C_SEQ0] + n_rev * (c[C_REV] + 1):  # closing tooth lost too
+                    n_out = _emit(c, cx, row, -1, n_out, index, start, stop, code, pos, xr,
+                                  n_have, marks)
+                    _open(c, cx, row, c[C_REV] + 1, LOST, s - expected, 0.0)
+            rel = s - c[C_SEQ0]
+            r = rel // n_rev
+            p = rel - r * n_rev
+            f = _tooth_fault(p, g, have, ratio, d1, n_missing, gap_ratio, glitch_ratio)
+            slip = p != 0 and g == 1 and have and d1 > 0 and ratio > gap_ratio
+            if slip:  # a gap where the count says none: the wheel count slipped
+                c[C_SLIPS] += 1
+                if c[C_CODE] == OK:
+                    c[C_CODE], c[C_POS], cx[0] = SLIP, p, ratio
+                if p > n_rev // 2:  # gap came early: close the short revolution
+                    n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr,
+                                  n_have, marks)
+                    new_rev = c[C_REV] + 1
+                else:  # gap came late: drop the few teeth since the missed tooth 0
+                    new_rev = c[C_REV]
+                c[C_SEQ0] = s - n_rev * new_rev
+                _open(c, cx, row, new_rev, OK, 0, 0.0)
+                row[0] = t
+                c[C_NHAVE] = 1
+            elif r == c[C_REV] + 1:  # p == 0: closes the open revolution, opens the next
+                if f != OK and c[C_CODE] == OK:
+                    c[C_CODE], c[C_POS], cx[0] = f, 0, ratio
+                n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr,
+                              n_have, marks)
+                _open(c, cx, row, r, f, 0, ratio)
+                row[0] = t
+                c[C_NHAVE] = 1
+            else:
+                if f != OK and c[C_CODE] == OK:
+                    c[C_CODE], c[C_POS], cx[0] = f, p, ratio
+                row[p] = t
+                c[C_NHAVE] += 1
+        c[C_S2], c[C_T2] = c[C_S1], c[C_T1]
+        c[C_S1], c[C_T1] = s, t
+    return n_out
+
+
+def teeth_reason(code: int, p: int, x: float, n_rev: int = 58) -> str:
+    """Text of a revolution fault code (as in ``Revolutions.reasons``)."""
+    if code == LOST:
+        return f"{p} teeth lost (sequence gap)"
+    if code == FLAG:
+        return (f"gap flag at tooth {p}, where the count expects no gap" if p else
+                "no gap flag at tooth 0, where the count expects the gap")
+    if code == RATIO:
+        return (f"interval ratio {x:.2f} at tooth {p} looks like the gap" if p else
+                f"interval ratio {x:.2f} at tooth 0 is not a gap (expected ~3)")
+    if code == GLITCH:
+        return f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio"
+    if code == NONINC:
+        return f"non-increasing tooth times at tooth {p}"
+    if code == SLIP:
+        return f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised"
+    return ""
+
+
+def _check_block(state: TeethState, block: ToothBlock) -> TeethState:
+    for name, have, want in (("teeth", block.teeth, state.teeth), ("missing", block.missing, state.missing)):
+        if have and have != want:
+            raise ToothStreamError(f"tooth block of wheel {block.channel!r} says {name}={have}, the stage expects {want}")
+    if state.timer_hz is not None and (block.timer_hz != state.timer_hz or block.bits != state.bits):
+        raise ToothStreamError(
+            f"tooth block timer {block.timer_hz:g} Hz / {block.bits} bits, stream uses "
+            f"{state.timer_hz:g} Hz / {state.bits} bits")
+    if state.next_tooth >= 0 and block.first_tooth < state.next_tooth:
+        raise ToothStreamError(
+            f"tooth block starts at tooth {block.first_tooth}, before the expected {state.next_tooth} "
+            "(blocks overlap or are out of order)")
+    if block.gap.shape != block.ticks.shape:
+        raise ToothStreamError(f"gap flags have shape {block.gap.shape}, ticks {block.ticks.shape}")
+    return state
+
+
+def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolutions]:
+    """Add one tooth block; return the revolutions it completes.
+
+    Parameters
+    ----------
+    state : TeethState
+        From :func:`teeth_init` or the previous call.
+    block : ToothBlock
+        The next teeth of the stream (sequence numbers may jump forward: lost teeth).
+
+    Returns
+    -------
+    state : TeethState
+    revolutions : Revolutions
+        ``index`` counts revolutions from the first synchronised one (0); for a valid
+        revolution ``mark_ticks[i, p]`` is tooth ``p``'s time, int64 ticks since the
+        stream's first tooth; flagged rows hold -1 and a reason in ``reasons``.
+        ``start_ticks`` / ``end_ticks`` are its tooth 0 and the next one (-1 if lost).
+
+    Examples
+    --------
+    >>> st = teeth_init()
+    >>> for blk in tooth_blocks:                          # doctest: +SKIP
+    ...     st, revs = teeth_step(st, blk)
+    """
+    state = _check_block(state, block)
+    n = len(block)
+    n_rev = state.present
+    raw = np.ascontiguousarray(block.ticks)
+    origin = state.origin_raw if state.origin_raw is not None else (int(raw[0]) if n else None)
+    ticks = np.empty(n, np.int64)
+    last_raw, last_ticks = state.last_raw, state.last_ticks
+    if n:
+        prev_raw = last_raw if state.origin_raw is not None else origin
+        last_raw, last_ticks = _unwrap(raw, np.int64(prev_raw), np.int64(last_ticks),
+                                       np.int64(1) << block.bits, ticks)
+    seq = block.first_tooth + np.arange(n, dtype=np.int64)
+    expected = state.next_tooth if state.next_tooth >= 0 else block.first_tooth
+    cap = max((block.first_tooth + n - expected) // n_rev + 3, 3)
+    c, cx, row = state.carry.copy(), np.array([state.carry_x]), state.row.copy()
+    index, start, stop = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    code, pos, n_have = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    xr = np.empty(cap)
+    marks = np.full((cap, n_rev), -1, np.int64)
+    m = _sync_teeth(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), state.missing,
+                    GAP_RATIO, GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
+                    n_have, marks)
+    reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev))
+                    for i in range(m) if code[i] != OK)
+    out = Revolutions(index=index[:m], start_ticks=start[:m], end_ticks=stop[:m],
+                      mark_ticks=marks[:m], valid=code[:m] == OK, n_marks=n_have[:m],
+                      reasons=reasons)
+    new = evolve(state, timer_hz=float(block.timer_hz), bits=int(block.bits), origin_raw=origin,
+                 last_raw=int(last_raw), last_ticks=int(last_ticks),
+                 next_tooth=int(block.first_tooth + n) if n else state.next_tooth,
+                 carry=c, carry_x=float(cx[0]), row=row)
+    return new, out
+
+
+def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2,
+                          step_deg: float | None = None, timer_hz: float) -> KinematicsState:
+    """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).
+
+    Parameters
+    ----------
+    calibration : ToothCalibration, optional
+        Learned tooth angles (:mod:`crankpress.process.tooth_calibration`); None = the
+        nominal pitch ``360 / teeth``.
+    step_deg : float, optional
+        Uniform grid step; default the nominal pitch (6 deg on a 60-2 wheel, 60 samples
+        per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist).
+    timer_hz : float
+        The tooth timer's frequency (``ToothBlock.timer_hz``).
+
+    Notes
+    -----
+    Feed the :class:`Revolutions` of :func:`teeth_step` to
+    :func:`crankpress.process.kinematics.kinematics_step`: each tooth is a node at
+    ``360 r + tooth_deg[p]`` (wheel frame: 0 = the mean-tooth position of tooth 0 of
+    revolution 0), a local cubic through the nodes gives the time at every grid angle -
+    across the gap too, where the two grid points inside it are interpolated from the
+    teeth on both sides - then central differences and the zero-phase order filter.
+    """
+    pitch = 360.0 / teeth
+    step = pitch if step_deg is None else float(step_deg)
+    if calibration is None:
+        tooth_deg = np.arange(teeth - missing) * pitch
+    else:
+        tooth_deg = np.asarray(calibration.tooth_deg, dtype=np.float64)
+        if tooth_deg.shape != (teeth - missing,):
+            raise ValueError(f"calibration has {tooth_deg.shape[0]} teeth, the wheel {teeth - missing}")
+    table = EncoderCalibration(mark_deg=tooth_deg, source="tooth angles")
+    return kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)

@@ -1,0 +1,224 @@
+"""Per-tooth angle learning for a production wheel (60-2), from a coast-down or an overrun.
+
+The teeth of a production wheel are not exactly ``360 / teeth`` apart (machining,
+run-out); like the encoder's per-mark error the deviation is fixed and repeats every
+revolution. It is learned the way :mod:`crankpress.process.calibration` learns the
+encoder's, with tooth 0 (the first after the gap) in place of the 1-ppr index mark:
+
+1. in a run of consecutive valid revolutions, a quintic spline through the tooth-0 times
+   ``(360 r, t0[r])`` is the smooth motion;
+2. for every other tooth ``p`` the measured time minus the spline's prediction at the
+   nominal angle ``r 360 + p pitch``, times the local speed, is ``e[p] - e[0]``;
+3. the mean over the revolutions is the table, made zero-mean: no timing measurement can
+   tell a common offset of all teeth from a rotation of the wheel, so the wheel frame is
+   defined by the mean tooth position (the interval widths sum to 360 deg; the gap
+   interval is ``tooth_deg[0] + 360 - tooth_deg[57]``, nominally 3 pitches).
+
+Segments: ``method="coast_down"`` - the engine (or wheel) coasting without combustion;
+only revolutions faster than ``min_speed_fraction`` of the segment's fastest are used
+(towards rest t(theta) turns singular). ``method="overrun"`` - fuel cut-off: no
+combustion, but compression and the reciprocating masses still make the speed
+fluctuate within a revolution. Those fluctuations repeat every engine cycle (two
+revolutions); averaging over whole cycles (an even number of revolutions) cancels the
+half orders (1.5, 4.5 ... on a three-cylinder), but the integer orders (3, 6 ...) look
+exactly like a wheel error and stay in the table (see docs/processing.md).
+
+Stored as plain JSON (``kind = crankpress.tooth_calibration``), never a pickle.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.interpolate
+
+from .. import __version__
+from ..acquire.blocks import ToothBlock
+from .calibration import SPLINE_DEGREE, CalibrationError
+from .teeth import teeth_init, teeth_step
+
+__all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_blocks",
+           "TOOTH_CALIBRATION_KIND"]
+
+TOOTH_CALIBRATION_KIND = "crankpress.tooth_calibration"
+TOOTH_CALIBRATION_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ToothCalibration:
+    """Learned angle of every tooth of a ``teeth - missing`` wheel.
+
+    ``tooth_deg[p]`` is the angle of tooth ``p`` (0 = the first after the gap) in the
+    wheel frame, nominally ``p * 360 / teeth``; ``tooth_deg - nominal`` is zero-mean.
+    """
+
+    tooth_deg: np.ndarray
+    teeth: int = 60
+    missing: int = 2
+    method: str = ""  # "coast_down", "overrun" or "nominal"
+    source: str = ""
+    revolutions_used: int = 0
+    spread_rms_deg: float = 0.0  # RMS over teeth of the per-revolution scatter
+    std_error_rms_deg: float = 0.0  # RMS over teeth of the standard error of the mean
+    created_by: str = f"crankpress {__version__}"
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def error_deg(self) -> np.ndarray:
+        """Deviation of each tooth from its nominal angle, deg."""
+        return self.tooth_deg - np.arange(self.tooth_deg.shape[0]) * (360.0 / self.teeth)
+
+    @classmethod
+    def nominal(cls, teeth: int = 60, missing: int = 2) -> "ToothCalibration":
+        """Teeth exactly at the nominal pitch (the unlearned table)."""
+        return cls(np.arange(teeth - missing) * (360.0 / teeth), teeth, missing, "nominal",
+                   "nominal (not learned)")
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["tooth_deg"] = [float(v) for v in self.tooth_deg]
+        return json.dumps({"kind": TOOTH_CALIBRATION_KIND, "version": TOOTH_CALIBRATION_VERSION, **d},
+                          indent=1)
+
+    def save(self, path) -> None:
+        """Write the table as JSON; refuses to overwrite."""
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists; choose another name for the tooth calibration")
+        path.write_text(self.to_json())
+
+    @classmethod
+    def from_json(cls, text: str, origin: str = "tooth calibration") -> "ToothCalibration":
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CalibrationError(f"{origin}: not JSON ({exc})") from exc
+        if d.get("kind") != TOOTH_CALIBRATION_KIND:
+            raise CalibrationError(f"{origin}: not a crankpress tooth calibration (kind {d.get('kind')!r})")
+        if d.get("version", 0) > TOOTH_CALIBRATION_VERSION:
+            raise CalibrationError(f"{origin}: version {d['version']} is newer than this crankpress")
+        d.pop("kind"), d.pop("version")
+        d["tooth_deg"] = np.asarray(d["tooth_deg"], dtype=np.float64)
+        n = d.get("teeth", 60) - d.get("missing", 2)
+        pitch = 360.0 / d.get("teeth", 60)
+        if d["tooth_deg"].shape != (n,) or np.any(np.diff(d["tooth_deg"]) <= 0) \
+                or abs(d["tooth_deg"][0]) > pitch / 2 or d["tooth_deg"][-1] >= 360.0 - pitch:
+            raise CalibrationError(f"{origin}: need {n} increasing tooth angles within one revolution")
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path) -> "ToothCalibration":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise CalibrationError(f"{path}: not readable ({exc})") from exc
+        return cls.from_json(text, str(path))
+
+
+def _segments(revolutions):
+    """Runs of consecutive valid revolutions: list of (index, start, marks, end) arrays."""
+    idx, start, end, marks = [], [], [], []
+    for revs in revolutions:
+        ok = np.asarray(revs.valid, bool)
+        idx.append(revs.index[ok]), start.append(revs.start_ticks[ok])
+        end.append(revs.end_ticks[ok]), marks.append(revs.mark_ticks[ok])
+    if not idx:
+        return []
+    idx, start, end = np.concatenate(idx), np.concatenate(start), np.concatenate(end)
+    marks = np.concatenate(marks)
+    cut = np.nonzero(np.diff(idx) != 1)[0] + 1
+    bounds = np.concatenate([[0], cut, [idx.shape[0]]])
+    return [(idx[a:b], start[a:b], marks[a:b], end[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def learn_tooth_angles(revolutions, timer_hz: float, *, method: str = "coast_down",
+                       teeth: int = 60, missing: int = 2, min_speed_fraction: float = 0.5,
+                       skip_first: int = 1, whole_cycles: bool | None = None,
+                       min_revolutions: int = 4, source: str = "") -> ToothCalibration:
+    """Learn the tooth angles from the revolutions of a coast-down or overrun segment.
+
+    Parameters
+    ----------
+    revolutions : iterable of Revolutions
+        Outputs of :func:`crankpress.process.teeth.teeth_step` (flagged ones are skipped).
+    timer_hz : float
+        Tooth timer frequency, Hz.
+    method : {"coast_down", "overrun"}
+        Stored with the table; ``"overrun"`` defaults ``whole_cycles`` to True.
+    min_speed_fraction : float
+        Only revolutions at least this fraction of a segment's fastest are fitted.
+    skip_first : int
+        Revolutions not used at the start of each segment (spline end, release); the
+        last one of a segment never is.
+    whole_cycles : bool, optional
+        Use an even number of revolutions per segment (cancels the half engine orders of
+        a four-stroke). Default: True for ``"overrun"``, False for ``"coast_down"``.
+    min_revolutions : int
+        Fewer usable revolutions in total is a :class:`CalibrationError`.
+
+    Returns
+    -------
+    ToothCalibration
+    """
+    if method not in ("coast_down", "overrun"):
+        raise ValueError(f"method must be 'coast_down' or 'overrun', not {method!r}")
+    whole = (method == "overrun") if whole_cycles is None else bool(whole_cycles)
+    n_rev = teeth - missing
+    pitch = 360.0 / teeth
+    nominal = np.arange(n_rev) * pitch
+    estimates = []
+    for idx, start, marks, end in _segments(revolutions):
+        if idx.shape[0] < 4:
+            continue
+        knots_t = np.concatenate([start, end[-1:]]) / timer_hz
+        rev_s = np.diff(knots_t)
+        ok = rev_s.min() / rev_s >= min_speed_fraction
+        last_knot = int(ok.size if ok.all() else np.argmin(ok))  # the leading fast run
+        if last_knot < 4:
+            continue
+        k = SPLINE_DEGREE if last_knot > SPLINE_DEGREE else 3
+        spline = scipy.interpolate.make_interp_spline(np.arange(last_knot + 1) * 360.0,
+                                                      knots_t[: last_knot + 1], k=k)
+        use = [j for j in range(idx.shape[0]) if j >= skip_first and j + 1 < last_knot]
+        if whole and len(use) % 2:
+            use = use[:-1]
+        for j in use:
+            ideal = j * 360.0 + nominal
+            t_pred = spline(ideal)
+            deg_per_s = 1.0 / spline(ideal, 1)
+            estimates.append((marks[j] / timer_hz - t_pred) * deg_per_s)
+    if len(estimates) < min_revolutions:
+        raise CalibrationError(
+            f"only {len(estimates)} usable revolutions for the tooth angles; need at least "
+            f"{min_revolutions} consecutive valid revolutions of smooth, non-fired motion")
+    est = np.array(estimates)
+    err = est.mean(axis=0)
+    err -= err.mean()
+    spread = est.std(axis=0, ddof=1)
+    return ToothCalibration(
+        tooth_deg=nominal + err, teeth=teeth, missing=missing, method=method, source=source,
+        revolutions_used=len(estimates),
+        spread_rms_deg=float(np.sqrt(np.mean(spread**2))),
+        std_error_rms_deg=float(np.sqrt(np.mean(spread**2)) / np.sqrt(len(estimates))),
+        extra={"whole_cycles": whole, "spline_degree": SPLINE_DEGREE})
+
+
+def learn_tooth_angles_from_blocks(blocks, **kwargs) -> ToothCalibration:
+    """:func:`learn_tooth_angles` over the ToothBlocks of one stream (others are ignored)."""
+    state, outs, timer_hz = None, [], None
+    for block in blocks:
+        if not isinstance(block, ToothBlock):
+            continue
+        if state is None:
+            state = teeth_init(kwargs.get("teeth", 60), kwargs.get("missing", 2))
+        state, revs = teeth_step(state, block)
+        timer_hz = block.timer_hz
+        if len(revs):
+            outs.append(revs)
+    if state is None:
+        raise CalibrationError("no tooth blocks in the input")
+    return learn_tooth_angles(outs, timer_hz, **kwargs)
