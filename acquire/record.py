@@ -46,7 +46,7 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
         total=round(source.duration_s or 0, 1) or None,
         unit="s",
         desc=f"recording {Path(path).name}",
-        disable=not progress,
+        disable=None if progress else True,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]",
     )
     shown = 0.0

@@ -78,7 +78,7 @@ def _progress_bar(total: int, quiet: bool):
     def progress(method, epoch, train_rmse, val_rmse):
         bar = bars.get(method)
         if bar is None:
-            bar = bars[method] = tqdm(total=total, desc=f"{method:>14}", unit="epoch", disable=quiet)
+            bar = bars[method] = tqdm(total=total, desc=f"{method:>14}", unit="epoch", disable=True if quiet else None)
         bar.update(1)
         bar.set_postfix(train_rmse_bar=f"{train_rmse:.3f}", val_rmse_bar=f"{val_rmse:.3f}")
         if epoch == total:

@@ -326,12 +326,12 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
 
     t0 = time.perf_counter()
     pts = recording_points(s)
-    with tqdm(total=len(pts), desc="recordings", unit="point", disable=not progress) as bar:
+    with tqdm(total=len(pts), desc="recordings", unit="point", disable=None if progress else True) as bar:
         paths = prepare_recordings(s, progress=lambda name: (bar.set_postfix_str(name), bar.update(1)))
     t_rec = time.perf_counter() - t0
     jobs = plan(s)
     out = []
-    with tqdm(total=len(jobs), desc="training", unit="model", disable=not progress) as bar:
+    with tqdm(total=len(jobs), desc="training", unit="model", disable=None if progress else True) as bar:
         if s.jobs <= 1:
             for job in jobs:
                 bar.set_postfix_str(f"{job.key} seed {job.seed}")

@@ -94,7 +94,7 @@ def process_recording(src, dst, *, calibration: EncoderCalibration | None = None
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
     start = time.perf_counter()
-    bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=not progress,
+    bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]")
     shown = [0.0]
 
