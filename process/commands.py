@@ -26,6 +26,8 @@ def add_calibrate(sub) -> None:
     )
     p.add_argument("file", type=Path, help="coast-down recording (.mcap)")
     p.add_argument("-o", "--output", type=Path, required=True, help="calibration table to write (.json)")
+    p.add_argument("--method", choices=("coast_down", "overrun"), default="coast_down",
+                   help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
     p.add_argument("--min-speed", type=float, default=0.5,
                    help="use revolutions faster than this fraction of the top speed (default 0.5)")
     p.set_defaults(func=run_calibrate)
@@ -40,6 +42,16 @@ def run_calibrate(args) -> int:
     if args.output.exists():
         raise FileExistsError(f"{args.output} exists; choose another name for the calibration")
     rec = open_recording(args.file)
+    teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
+    if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
+        from .tooth_calibration import learn_tooth_angles_from_blocks
+
+        tcal = learn_tooth_angles_from_blocks((b for _, _, b in rec.iter_messages(teeth[:1])),
+                                              method=args.method, source=args.file.name)
+        tcal.save(args.output)
+        print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
+              f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
+        return 0
     mode = rec.metadata.get("test_point", {}).get("mode")
     if mode not in (None, "coast_down"):
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
@@ -79,6 +91,9 @@ def add_process(sub) -> None:
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
     p.add_argument("-o", "--output", type=Path, help="derived recording (default: <input>_processed.mcap)")
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default 1)")
+    p.add_argument("--tooth-calibration", type=Path,
+                   help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
+                        "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     from ..viz.commands import add_viewer_argument
@@ -92,6 +107,19 @@ def run_process(args) -> int:
     from .offline import format_summary, process_recording
 
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    from ..acquire.reader import open_recording
+
+    topics = [t.topic for t in open_recording(args.file).topics()]
+    if not any(t.startswith("/raw/encoder/") for t in topics) and any(t.startswith("/raw/teeth/") for t in topics):
+        from .offline import process_tooth_recording
+        from .tooth_calibration import ToothCalibration
+
+        tcal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
+        if tcal is None:
+            print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
+        summary = process_tooth_recording(args.file, out, calibration=tcal, overwrite=args.overwrite)
+        print(format_summary(summary))
+        return 0
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")

@@ -154,3 +154,70 @@ def format_summary(s: ProcessSummary) -> str:
 def provenance_json(metadata: dict) -> str:
     """The provenance section, pretty-printed (for `crankpress info`-like output)."""
     return json.dumps(metadata.get("provenance", {}), indent=1)
+
+
+def tooth_derived_blocks(blocks, calibration=None):
+    """The production-wheel path over ToothBlocks: Kinematics at tooth resolution + Markers.
+
+    Angles are in the wheel frame (0 = the first tooth after the gap of the first
+    synchronised revolution): a tooth wheel alone cannot tell the firing TDC.
+    """
+    from .kinematics import kinematics_flush, kinematics_step
+    from .teeth import teeth_init, teeth_step, tooth_kinematics_init
+
+    teeth_state = kin = None
+    for block in blocks:
+        if not isinstance(block, B.ToothBlock):
+            continue
+        if teeth_state is None:
+            teeth_state = teeth_init(block.teeth, block.missing)
+            kin = tooth_kinematics_init(calibration, teeth=block.teeth, missing=block.missing,
+                                        timer_hz=block.timer_hz)
+        teeth_state, revs = teeth_step(teeth_state, block)
+        for r, reason in revs.reasons:
+            yield B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
+                           f"/raw/teeth/{block.channel}", {"revolution": str(r)})
+        kin, grids = kinematics_step(kin, revs)
+        for g in grids:
+            yield _tooth_kinematics(g)
+    if kin is not None:
+        kin, grids = kinematics_flush(kin)
+        for g in grids:
+            yield _tooth_kinematics(g)
+
+
+def _tooth_kinematics(g) -> B.Kinematics:
+    return B.Kinematics(g.segment, g.first_index, g.step_deg, 0.0, g.t_s, g.omega_rad_s, g.alpha_rad_s2,
+                        g.omega_raw_rad_s, g.alpha_raw_rad_s2, float(g.t_s[0]))
+
+
+def process_tooth_recording(src, dst, *, calibration=None, overwrite: bool = False) -> ProcessSummary:
+    """Process the /raw/teeth/ topics of ``src`` (e.g. an imported CAN log) into ``dst``."""
+    src, dst = Path(src), Path(dst)
+    rec = open_recording(src)
+    topics = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
+    if not topics:
+        raise ValueError(f"{src}: no tooth topics (/raw/teeth/...)")
+    if len(topics) > 1:
+        raise ValueError(f"{src}: several tooth wheels ({', '.join(topics)}); one at a time is supported")
+    if dst.exists() and not overwrite:
+        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
+    metadata = {k: v for k, v in rec.metadata.items() if k in ("source", "engine", "sensors", "test_point")}
+    metadata["provenance"] = {"source_recording": src.name, "source_sha256": sha256_of(src),
+                              "tooth_calibration": calibration.source if calibration else "none (nominal pitch)",
+                              "frame": "wheel (0 = first tooth after the gap)", "crankpress": __version__}
+    attachments = [("teeth.json", "application/json", calibration.to_json().encode())] if calibration else []
+    summary = ProcessSummary(path=dst)
+    t0_ns, t1_ns = rec.time_range_ns()
+    summary.data_s = (t1_ns - t0_ns) / 1e9
+    start = time.perf_counter()
+    partial = dst.with_name(dst.name + ".partial")
+    with Recorder(partial, metadata, attachments, overwrite=True) as out:
+        for d in tooth_derived_blocks((b for _, _, b in rec.iter_messages(topics)), calibration):
+            out.write(d)
+            summary.counts[type(d).__name__] = summary.counts.get(type(d).__name__, 0) + 1
+            if isinstance(d, B.Marker):
+                summary.excluded_revolutions.append(d.detail)
+    partial.replace(dst)
+    summary.wall_s = time.perf_counter() - start
+    return summary

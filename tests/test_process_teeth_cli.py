@@ -1,0 +1,46 @@
+"""A CAN log of tooth times -> `crankpress import` -> `crankpress process`: 6-deg kinematics."""
+
+import can
+import numpy as np
+from can_helpers import ecu
+
+from crankpress.acquire.reader import open_recording
+from crankpress.cli import main
+
+
+def test_can_log_processes_to_tooth_kinematics(tmp_path, capsys):
+    log = tmp_path / "vehicle.blf"
+    writer = can.BLFWriter(str(log))
+    for m in ecu(False).frames():
+        writer.on_message_received(m)
+    writer.stop()
+    assert main(["import", str(log), "-o", str(tmp_path / "v.mcap"), "-q"]) == 0
+    assert main(["process", str(tmp_path / "v.mcap"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
+    assert "nominal pitch" not in capsys.readouterr().err
+    rec = open_recording(tmp_path / "p.mcap")
+    kin = rec.blocks("/derived/kinematics")
+    assert kin and all(k.step_deg == 6.0 for k in kin)
+    omega = np.concatenate([k.omega_rad_s for k in kin])
+    assert abs(omega.mean() / (1500 * 2 * np.pi / 60) - 1) < 0.005  # the ECU's engine ran at 1500 rpm
+    assert rec.metadata["provenance"]["frame"].startswith("wheel")
+    assert main(["process", str(tmp_path / "v.mcap"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 2  # no overwrite
+
+
+def test_calibrate_learns_tooth_angles_from_a_tooth_coast_down(tmp_path):
+    """`crankpress calibrate` on a recording of tooth blocks (a wheel with a known pattern)."""
+    from test_process_teeth import tooth_blocks, tooth_times, wheel_pattern_deg
+
+    from crankpress.acquire.recorder import Recorder
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    pattern = wheel_pattern_deg()
+    blocks = tooth_blocks(*tooth_times(list(SimTestBed(mode="coast_down", seed=0).blocks()), pattern))
+    src = tmp_path / "tooth_coast.mcap"
+    with Recorder(src, {"test_point": {"mode": "coast_down"}}) as rec:
+        for b in blocks:
+            rec.write(b)
+    assert main(["calibrate", str(src), "-o", str(tmp_path / "teeth.json")]) == 0
+    cal = ToothCalibration.load(tmp_path / "teeth.json")
+    resid = cal.error_deg - (pattern - pattern.mean())
+    assert np.sqrt(np.mean(resid**2)) <= 0.10 * pattern.std()
