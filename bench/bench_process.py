@@ -30,6 +30,8 @@ from crankpress.acquire.record import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process import pipeline as P
 from crankpress.process.calibration import calibrate_from_blocks
+from crankpress.process.coalesce import coalesce
+from crankpress.process.offline import COALESCE_S
 
 RAW_TOPICS = ["/raw/adc", "/raw/encoder/rev", "/raw/encoder/deg"]
 STAGES = ["edges_step", "revolutions_step", "kinematics_step", "pressure_step", "cycles_step",
@@ -44,7 +46,8 @@ def read_only(path) -> int:
 
 
 def read_and_process(path, cfg) -> int:
-    blocks = (b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS))
+    """What `crankpress process` does with a file: read, coalesce into ~1 s runs, process."""
+    blocks = coalesce((b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS)), COALESCE_S)
     n = 0
     for _ in P.process_blocks_live(blocks, cfg):
         n += 1
@@ -112,13 +115,15 @@ def main() -> None:
 
         t_read = median_time(lambda: read_only(path), args.repeat)
         t_full = median_time(lambda: read_and_process(path, cfg), args.repeat)
-        t_mem = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
+        t_mem = median_time(lambda: list(P.process_blocks_live(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
+        t_live = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
         _, split = stage_split(blocks, cfg)
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
-    print(f"(b) read + process_blocks_live:      {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
+    print(f"(b) read + process (offline, ~1 s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
+    print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
     print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")
     print("stage split (s, one instrumented in-memory run; _cycle_outputs includes cycle_metrics):")
     for name in STAGES:

@@ -16,9 +16,12 @@ from ..acquire import blocks as B
 from ..acquire.reader import open_recording
 from ..acquire.recorder import Recorder
 from .calibration import EncoderCalibration
+from .coalesce import coalesce
 from .pipeline import PipelineConfig, pipeline_flush, pipeline_init, pipeline_step
 
 RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"]
+#: Offline processing merges raw blocks into runs of about this many seconds.
+COALESCE_S = 1.0
 
 
 @dataclass
@@ -119,7 +122,9 @@ def process_recording(src, dst, *, calibration: EncoderCalibration | None = None
                 summary.pmax_bar.append(d.pmax_bar)
                 summary.imep_net_bar.append(d.imep_net_bar)
 
-        blocks = (b for _, _, b in rec.iter_messages(RAW_TOPICS))
+        # a file need not be processed in the source's 0.1 s blocks: ~1 s runs give the
+        # same output (chunk-size invariance) at a fraction of the per-call overhead
+        blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
         try:
             run_pipeline(blocks, config, sinks=(sink, *listeners), on_block=on_block)
         except BaseException:

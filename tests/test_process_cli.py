@@ -80,3 +80,22 @@ def test_record_with_live_processing_equals_offline(files, tmp_path):
     assert np.array_equal(live.cycles, offline.cycles)
     for f in ("omega_rad_s", "alpha_rad_s2", "merged_bar", "pressure_bar"):
         assert getattr(live, f).tobytes() == getattr(offline, f).tobytes(), f
+
+
+def test_coalescing_keeps_gaps_and_output(files):
+    """Offline runs of ~1 s hold the same samples; a lost block is never merged over."""
+    from crankpress.acquire.blocks import AnalogBlock
+    from crankpress.process.coalesce import coalesce
+
+    rec = open_recording(files / "run.mcap")
+    raw = [b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"])]
+    merged = list(coalesce(raw, 1.0))
+    assert len(merged) < len(raw) / 5
+    adc = [b for b in merged if isinstance(b, AnalogBlock)]
+    assert np.array_equal(np.concatenate([b.codes for b in adc]),
+                          np.concatenate([b.codes for b in raw if isinstance(b, AnalogBlock)]))
+    lost = [i for i, b in enumerate(raw) if isinstance(b, AnalogBlock)][5]
+    holed = raw[:lost] + raw[lost + 1:]
+    runs = [b for b in coalesce(holed, 1.0) if isinstance(b, AnalogBlock)]
+    ends = [b.first_sample + len(b) for b in runs]
+    assert raw[lost].first_sample in ends  # the run before the hole ends where the lost block began

@@ -1,0 +1,83 @@
+"""Merge consecutive raw blocks into fewer, larger ones before processing (offline speed).
+
+Every stage gives the same output however its input is split (the chunk-size invariance
+the tests check), so offline processing may hand it a few seconds of data at a time
+instead of the 0.1 s blocks a source delivers: the per-call overhead of the Python layer
+then stops dominating. Live processing keeps the source's blocks (lowest latency).
+Blocks that do not continue each other (lost data) are never merged, so the stages still
+see, and report, every gap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import astuple, replace
+
+import numpy as np
+
+from ..acquire.blocks import AnalogBlock, CounterBlock
+
+
+def _merge_counters(run: list) -> CounterBlock:
+    if len(run) == 1:
+        return run[0]
+    return replace(run[0], ticks=np.concatenate([b.ticks for b in run]))
+
+
+def _merge_analog(run: list) -> AnalogBlock:
+    if len(run) == 1:
+        return run[0]
+    return replace(run[0], codes=np.concatenate([b.codes for b in run]))
+
+
+def _continues(prev, block) -> bool:
+    if isinstance(block, CounterBlock):
+        return (prev.channel == block.channel and prev.kind == block.kind and prev.bits == block.bits
+                and prev.first_edge + len(prev) == block.first_edge)
+    return (prev.sample_rate_hz == block.sample_rate_hz and prev.first_sample + len(prev) == block.first_sample
+            and _same_channels(prev.channels, block.channels))
+
+
+def _same_channels(a, b) -> bool:
+    """Channel descriptions equal field by field (decoded blocks hold distinct objects)."""
+    return a is b or (len(a) == len(b) and all(x is y or astuple(x) == astuple(y) for x, y in zip(a, b)))
+
+
+def coalesce(blocks, span_s: float = 5.0):
+    """Yield the raw blocks of ``blocks`` merged into runs of about ``span_s`` seconds.
+
+    Counter blocks of one train and analogue blocks that continue each other are
+    concatenated; everything else passes through unchanged, in order after the merged
+    runs that precede it.
+    """
+    runs: dict = {}  # key -> list of blocks
+    order: list = []
+    t0 = None
+
+    def flush():
+        for key in order:
+            run = runs[key]
+            yield _merge_counters(run) if isinstance(run[0], CounterBlock) else _merge_analog(run)
+        runs.clear()
+        order.clear()
+
+    for block in blocks:
+        if isinstance(block, (CounterBlock, AnalogBlock)):
+            key = ("c", block.channel) if isinstance(block, CounterBlock) else ("a",)
+            run = runs.get(key)
+            if run is not None and not _continues(run[-1], block):
+                yield from flush()
+                run = None
+            if t0 is not None and block.time_s - t0 >= span_s:
+                yield from flush()
+                run = None
+                t0 = None
+            if run is None:
+                runs[key] = [block]
+                order.append(key)
+            else:
+                run.append(block)
+            if t0 is None:
+                t0 = block.time_s
+        else:
+            yield block
+    yield from flush()
