@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 
-from ..conventions import PA_PER_BAR
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 

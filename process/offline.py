@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -154,11 +153,6 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  {len(s.skipped_cycles)} cylinder-cycles skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
     return "\n".join(lines)
-
-
-def provenance_json(metadata: dict) -> str:
-    """The provenance section, pretty-printed (for `crankpress info`-like output)."""
-    return json.dumps(metadata.get("provenance", {}), indent=1)
 
 
 def tooth_derived_blocks(blocks, calibration=None):

@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 import scipy.signal as ss
 
-from crankpress.acquire.blocks import (AnalogBlock, CounterBlock, CounterKind, Setpoint,
-                                       TruthCycle, TruthEncoder, TruthKinematics,
-                                       TruthPressure)
+from crankpress.acquire.blocks import CounterKind
 from crankpress.acquire.sim import sensors
 from crankpress.acquire.sim.combustion import OperatingPointError, friction_torque_nm
 from crankpress.acquire.sim.config import SimConfig, SimConfigError
