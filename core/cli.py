@@ -11,10 +11,14 @@ DESCRIPTION = """\
 crankpress - acquisition, processing and cylinder-pressure reconstruction for engine
 test beds. Everything runs on the built-in simulated test bed when no hardware is present.
 
-typical session:
+typical session (docs/tutorial.md walks through it):
   crankpress demo                      # the whole job on the simulated test bed
+  crankpress record --coast-down -o recordings/coastdown.mcap
+  crankpress calibrate recordings/coastdown.mcap -o recordings/encoder.json
   crankpress record --rpm 1000 --load 10 --cycles 400 -o recordings/nominal.mcap
-  crankpress info recordings/nominal.mcap
+  crankpress process recordings/nominal.mcap --encoder recordings/encoder.json -o recordings/nominal_p.mcap
+  crankpress train recordings/nominal_p.mcap -o models/va
+  crankpress view recordings/nominal_p.mcap --model models/va.json
 """
 
 

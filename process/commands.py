@@ -9,7 +9,7 @@ from pathlib import Path
 def add_calibrate(sub) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="encoder calibration table from a coast-down recording",
+        help="encoder (or tooth-wheel) calibration table from a coast-down recording",
         description=(
             "Compute the true angle of every degree mark of the encoder from a coast-down "
             "recording (the disc coasting to rest on the calibration rig): a spline through "
