@@ -33,6 +33,43 @@ class CalibrationError(ValueError):
     """A coast-down recording cannot give a calibration (too few revolutions, glitches)."""
 
 
+def table_to_json(table, kind: str, version: int, array_field: str) -> str:
+    """A calibration dataclass as tagged JSON (``kind``, ``version``, its fields)."""
+    d = asdict(table)
+    d[array_field] = [float(v) for v in getattr(table, array_field)]
+    return json.dumps({"kind": kind, "version": version, **d}, indent=1)
+
+
+def save_new(path, text: str, what: str) -> None:
+    """Write a calibration file; never over an existing one."""
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists; choose another name for the {what}")
+    path.write_text(text)
+
+
+def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> dict:
+    """Fields of tagged calibration JSON, checked for kind and version (tags removed)."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{origin}: not JSON ({exc})") from exc
+    if d.get("kind") != kind:
+        raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r})")
+    if d.get("version", 0) > version:
+        raise CalibrationError(f"{origin}: {what} version {d['version']} is newer than this crankpress")
+    d.pop("kind"), d.pop("version")
+    return d
+
+
+def read_text(path) -> str:
+    """A calibration file's text, or a CalibrationError naming the file."""
+    try:
+        return Path(path).read_text()
+    except OSError as exc:
+        raise CalibrationError(f"{path}: not readable ({exc})") from exc
+
+
 @dataclass(frozen=True)
 class EncoderCalibration:
     """True angle of every fine-track mark within a revolution.
@@ -59,29 +96,15 @@ class EncoderCalibration:
         return cls(np.arange(ppr) * (360.0 / ppr), source="nominal (uncalibrated)")
 
     def to_json(self) -> str:
-        d = asdict(self)
-        d["mark_deg"] = [float(v) for v in self.mark_deg]
-        return json.dumps({"kind": CALIBRATION_KIND, "version": CALIBRATION_VERSION, **d}, indent=1)
+        return table_to_json(self, CALIBRATION_KIND, CALIBRATION_VERSION, "mark_deg")
 
     def save(self, path) -> None:
         """Write the table as JSON (never a pickle); refuses to overwrite."""
-        path = Path(path)
-        if path.exists():
-            raise FileExistsError(f"{path} exists; choose another name for the calibration")
-        path.write_text(self.to_json())
+        save_new(path, self.to_json(), "calibration")
 
     @classmethod
     def load(cls, path) -> "EncoderCalibration":
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise CalibrationError(f"{path}: not a readable calibration file ({exc})") from exc
-        if d.get("kind") != CALIBRATION_KIND:
-            raise CalibrationError(f"{path}: not a crankpress encoder calibration (kind {d.get('kind')!r})")
-        if d.get("version", 0) > CALIBRATION_VERSION:
-            raise CalibrationError(f"{path}: calibration version {d['version']} is newer than this crankpress")
-        d.pop("kind"), d.pop("version")
+        d = table_fields(read_text(path), CALIBRATION_KIND, CALIBRATION_VERSION, "encoder calibration", str(path))
         d["mark_deg"] = np.asarray(d["mark_deg"], dtype=np.float64)
         if np.any(np.diff(d["mark_deg"]) <= 0) or not 0 <= d["mark_deg"][0] < 360 / len(d["mark_deg"]) * 2:
             raise CalibrationError(f"{path}: mark angles are not increasing within one revolution")

@@ -28,16 +28,15 @@ Stored as plain JSON (``kind = crankpress.tooth_calibration``), never a pickle.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.interpolate
 
 from .. import __version__
 from ..acquire.blocks import ToothBlock
-from .calibration import SPLINE_DEGREE, CalibrationError
+from .calibration import (SPLINE_DEGREE, CalibrationError, read_text, save_new, table_fields,
+                          table_to_json)
 from .teeth import teeth_init, teeth_step
 
 __all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_blocks",
@@ -78,29 +77,15 @@ class ToothCalibration:
                    "nominal (not learned)")
 
     def to_json(self) -> str:
-        d = asdict(self)
-        d["tooth_deg"] = [float(v) for v in self.tooth_deg]
-        return json.dumps({"kind": TOOTH_CALIBRATION_KIND, "version": TOOTH_CALIBRATION_VERSION, **d},
-                          indent=1)
+        return table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
 
     def save(self, path) -> None:
         """Write the table as JSON; refuses to overwrite."""
-        path = Path(path)
-        if path.exists():
-            raise FileExistsError(f"{path} exists; choose another name for the tooth calibration")
-        path.write_text(self.to_json())
+        save_new(path, self.to_json(), "tooth calibration")
 
     @classmethod
     def from_json(cls, text: str, origin: str = "tooth calibration") -> "ToothCalibration":
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{origin}: not JSON ({exc})") from exc
-        if d.get("kind") != TOOTH_CALIBRATION_KIND:
-            raise CalibrationError(f"{origin}: not a crankpress tooth calibration (kind {d.get('kind')!r})")
-        if d.get("version", 0) > TOOTH_CALIBRATION_VERSION:
-            raise CalibrationError(f"{origin}: version {d['version']} is newer than this crankpress")
-        d.pop("kind"), d.pop("version")
+        d = table_fields(text, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth calibration", origin)
         d["tooth_deg"] = np.asarray(d["tooth_deg"], dtype=np.float64)
         n = d.get("teeth", 60) - d.get("missing", 2)
         pitch = 360.0 / d.get("teeth", 60)
@@ -111,12 +96,7 @@ class ToothCalibration:
 
     @classmethod
     def load(cls, path) -> "ToothCalibration":
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise CalibrationError(f"{path}: not readable ({exc})") from exc
-        return cls.from_json(text, str(path))
+        return cls.from_json(read_text(path), str(path))
 
 
 def _segments(revolutions):
