@@ -10,11 +10,11 @@ see, and report, every gap.
 
 from __future__ import annotations
 
-from dataclasses import astuple, replace
+from dataclasses import fields, replace
 
 import numpy as np
 
-from ..acquire.blocks import AnalogBlock, CounterBlock
+from ..acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
 
 
 def _merge_counters(run: list) -> CounterBlock:
@@ -38,8 +38,16 @@ def _continues(prev, block) -> bool:
 
 
 def _same_channels(a, b) -> bool:
-    """Channel descriptions equal field by field (decoded blocks hold distinct objects)."""
-    return a is b or (len(a) == len(b) and all(x is y or astuple(x) == astuple(y) for x, y in zip(a, b)))
+    """Channel descriptions equal field by field (decoded blocks hold distinct objects;
+    ``astuple`` would deep-copy every field)."""
+    return a is b or (len(a) == len(b) and all(x is y or _fields_of(x) == _fields_of(y) for x, y in zip(a, b)))
+
+
+def _fields_of(ch: AnalogChannel) -> tuple:
+    return tuple(getattr(ch, name) for name in _CHANNEL_FIELDS)
+
+
+_CHANNEL_FIELDS = tuple(f.name for f in fields(AnalogChannel))
 
 
 def coalesce(blocks, span_s: float = 5.0):

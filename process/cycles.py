@@ -33,6 +33,7 @@ Stage contract: ``cycles_step(state, PressureOut) -> (state, CyclesOut)``, pure,
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -200,10 +201,9 @@ def _put_rows(store, store_t, row, gap, vals, t):
         for c in range(store.shape[0]):
             store[c, row + g] = np.nan
     base = row + gap
-    for c in range(store.shape[0]):
-        for i in range(vals.shape[0]):
+    for i in range(vals.shape[0]):  # one pass over the rows of vals (C order)
+        for c in range(store.shape[0]):
             store[c, base + i] = vals[i, c]
-    for i in range(t.shape[0]):
         store_t[base + i] = t[i]
 
 
@@ -278,37 +278,54 @@ def _first_at_or_above(x, i_abs, step, n, strict):
 
 
 @numba.njit(cache=True)
-def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=0.0):
+def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out):
     """Pegged window: ``p_out[j] = values[r0 + j] + interp(theta_j, xp, fp)`` at
-    ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending);
-    ``theta_out[j] = theta_j - theta_sub`` (e.g. local angles).
+    ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending).
 
-    Returns the first ``j`` whose sample is NaN, or -1 when the window is complete.
+    Returns the first ``j`` whose sample is NaN (a hole), or -1 when the window is
+    complete (a NaN knot value is not a hole: the caller reports it).
     """
     m = xp.shape[0]
     # piecewise: x <= xp[0] -> fp[0]; xp[k] <= x < xp[k+1] -> line k; x >= xp[-1] -> fp[-1]
     ja = _first_at_or_above(xp[0], i_abs, step, n, True)
     for j in range(ja):
-        x = (i_abs + j) * step
-        theta_out[j] = x - theta_sub
         p_out[j] = values[r0 + j] + fp[0]
     lo = ja
     for k in range(m - 1):
         hi = max(lo, _first_at_or_above(xp[k + 1], i_abs, step, n, False))
         slope, x0, f0 = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]), xp[k], fp[k]
         for j in range(lo, hi):
-            x = (i_abs + j) * step
-            theta_out[j] = x - theta_sub
-            p_out[j] = values[r0 + j] + (slope * (x - x0) + f0)
+            p_out[j] = values[r0 + j] + (slope * ((i_abs + j) * step - x0) + f0)
         lo = hi
     for j in range(lo, n):
-        x = (i_abs + j) * step
-        theta_out[j] = x - theta_sub
         p_out[j] = values[r0 + j] + fp[m - 1]
-    for j in range(n):  # a NaN sample (hole) propagates to its output
-        if p_out[j] != p_out[j]:
+    for j in range(n):
+        v = values[r0 + j]
+        if v != v:
             return j
     return -1
+
+
+@numba.njit(cache=True)
+def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=0.0):
+    """:func:`_peg_into`, and ``theta_out[j] = theta_j - theta_sub`` (e.g. local angles)."""
+    for j in range(n):
+        theta_out[j] = (i_abs + j) * step - theta_sub
+    return _peg_into(values, r0, n, i_abs, step, xp, fp, p_out)
+
+
+@numba.njit(cache=True)
+def _peg_windows(values, r0, n, i_abs, step, xp, fp, kidx, nkn, out, bad):
+    """:func:`_peg_into` over many windows of one channel: window ``w`` starts at row
+    ``r0[w]`` (skipped, ``bad[w] = -2``, if negative) and angle index ``i_abs[w]``, is
+    pegged with knots ``xp/fp[kidx[w]:kidx[w] + nkn]`` into ``out[w]``; ``bad[w]`` gets
+    :func:`_peg_into`'s result."""
+    for w in range(r0.shape[0]):
+        if r0[w] < 0:
+            bad[w] = -2
+            continue
+        k = kidx[w]
+        bad[w] = _peg_into(values, r0[w], n, i_abs[w], step, xp[k:k + nkn], fp[k:k + nkn], out[w])
 
 
 def peg_reference(values, r0, n, i_abs, step, xp, fp, theta_sub=0.0):
@@ -385,75 +402,91 @@ def _knot(state: CyclesState, knots: dict, c: int, k: int):
     return val
 
 
-def _knot_arrays(state: CyclesState, knots: dict, c: int, a_deg: float, b_deg: float):
-    """(xp, fp, reason) of the knots pegging cylinder ``c`` over convention angles a..b."""
+def _knot_range(state: CyclesState, knots: dict, c: int, k_lo: int, k_hi: int):
+    """Intake-BDC knots ``k_lo .. k_hi`` of cylinder ``c``: angles ``xp`` (convention
+    frame), offsets ``fp`` (NaN where not covered) and the values or reason strings."""
     tdc_c = state.config.firing_tdc_deg[c]
-    k0 = math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG)
-    k1 = math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1
-    vals, reason = [], None
-    for k in range(k0, k1 + 1):
-        v = knots.get((c, k))
-        if v is None:
-            v = _knot(state, knots, c, k)
-        if reason is None and v.__class__ is str:
-            reason = v
-        vals.append(v)
-    if reason is not None:
-        return _NO_KNOTS, _NO_KNOTS, reason
-    return np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k0, k1 + 1)]), np.array(vals), None  # = _bdc_deg
+    vals = [knots[(c, k)] if (c, k) in knots else _knot(state, knots, c, k) for k in range(k_lo, k_hi + 1)]
+    fp = np.array([np.nan if v.__class__ is str else v for v in vals])
+    xp = np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k_lo, k_hi + 1)])  # = _bdc_deg
+    return xp, fp, vals
 
 
-_NO_KNOTS = np.zeros(1)
+def _knot_span(state: CyclesState, c: int, a_deg: float, b_deg: float) -> tuple:
+    """First and last knot index (cycle k of the intake BDC) pegging cylinder ``c`` over a..b deg."""
+    tdc_c = state.config.firing_tdc_deg[c]
+    return (math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG),
+            math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1)
 
 
-def _pegged(state: CyclesState, knots: dict, buf: _Buf, c: int, a_deg: float, b_deg: float, out=None,
-            theta_sub: float = 0.0, knot_arrays=None):
-    """Pegged pressure of cylinder ``c`` at convention angles a..b (inclusive) on ``buf``.
+def _peg_batch(state: CyclesState, buf: _Buf, c: int, a_deg: list, n_rows: int, xp, fp, kidx, nkn: int,
+               out=None):
+    """Pegged windows of cylinder ``c`` on ``buf``: window ``w`` covers the convention
+    angles ``a_deg[w]`` and ``n_rows - 1`` steps on, with knots ``xp/fp[kidx[w]:][:nkn]``.
 
-    Returns (theta_deg - theta_sub, t_s, p_bar, knot offsets, knot angles) or a reason string; ``out``
-    (optional) receives ``p_bar``; ``knot_arrays`` (optional) the result of
-    :func:`_knot_arrays` for the same angles.
+    Returns (p (n_win, n_rows) or ``out``, start row of each window in ``buf.store`` (-1
+    when outside the buffer), its trigger-frame grid index, the kernel's ``bad`` codes:
+    -2 outside, -1 complete, j >= 0 the first hole).
     """
     s = buf.step_deg
     shift = int(round(state.phase_deg / s))
-    ia, ib = int(round(a_deg / s)) - shift, int(round(b_deg / s)) - shift + 1
-    if ia < buf.first or ib > buf.first + buf.length:
+    ia = np.array([int(round(a / s)) - shift for a in a_deg], dtype=np.int64)
+    inside = (ia >= buf.first) & (ia + n_rows <= buf.first + buf.length)
+    r0 = np.where(inside, ia - buf.store_first, -1)
+    p = np.empty((len(a_deg), n_rows)) if out is None else out
+    bad = np.empty(len(a_deg), np.int64)
+    _peg_windows(buf.store[c], r0, n_rows, ia + shift, s, xp, fp, np.asarray(kidx, dtype=np.int64), nkn, p, bad)
+    return p, r0, ia, bad
+
+
+def _window_reason(c: int, a_deg: float, b_deg: float, bad: int, ia: int, shift: int, step: float,
+                   knot_vals=()):
+    """Why a pegged window is unusable (``None`` if it is fine), in the order: outside,
+    hole, knot not covered."""
+    if bad == -2:
         return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
-    # (the knots of a cycle that is ready are covered, so evaluating them before the hole
-    # check caches the same values as evaluating them later)
-    xp, fp, knot_reason = knot_arrays if knot_arrays is not None else _knot_arrays(state, knots, c, a_deg, b_deg)
-    n = ib - ia
-    theta = np.empty(n)
-    if out is not None and out.shape[0] != n:
-        raise AssertionError(f"output of {out.shape[0]} rows for a window of {n}")
-    p = np.empty(n) if out is None else out
-    r0 = ia - buf.store_first
-    bad = _peg_kernel(buf.store[c], r0, n, ia + shift, s, xp, fp, theta, p, theta_sub)
     if bad >= 0:
-        return f"cylinder {c + 1} at {(ia + bad + shift) * s:.1f} deg is not covered (flagged revolution)"
-    if knot_reason is not None:
-        return knot_reason
-    return theta, buf.store_t[r0:r0 + n], p, fp, xp
+        return f"cylinder {c + 1} at {(ia + bad + shift) * step:.1f} deg is not covered (flagged revolution)"
+    for v in knot_vals:
+        if v.__class__ is str:
+            return v
+    return None
 
 
-def _covered_to(state: CyclesState) -> float:
-    """Convention angle up to which both grids have been delivered."""
-    return min(state.fine.end * state.fine.step_deg, state.grid.end * state.grid.step_deg) \
-        + state.phase_deg - 1.0
+@functools.lru_cache(maxsize=8)
+def _local_grid(step_deg: float, n: int) -> np.ndarray:
+    """Local angles of a cylinder cycle window, -360 .. 360 deg (shared, read-only)."""
+    th = (np.arange(n) - (n - 1) // 2) * step_deg
+    th.setflags(write=False)
+    return th
 
 
-def _cylinder_cycle(state, knots, c, k):
-    tdc = CYCLE_DEG * k + state.config.firing_tdc_deg[c]
-    a, b = tdc - 360.0, tdc + 360.0
-    fine = _pegged(state, knots, state.fine, c, a, b, theta_sub=tdc)
-    if isinstance(fine, str):
-        return fine
-    # the same angles: the same knots (all floats, or fine would have returned a reason)
-    grid = _pegged(state, knots, state.grid, c, a, b, theta_sub=tdc, knot_arrays=(fine[4], fine[3], None))
-    if isinstance(grid, str):
-        return grid
-    i_tdc = int(round(360.0 / state.fine.step_deg))
-    return CylinderCycle(k, c + 1, tdc, float(fine[1][i_tdc]), fine[0], fine[2], grid[0], grid[2], fine[3])
+def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
+    """Cylinder cycles ``ks`` (consecutive) of cylinder ``c``: a list of
+    :class:`CylinderCycle` or reason strings."""
+    tdc_c = state.config.firing_tdc_deg[c]
+    fine, grid = state.fine, state.grid
+    xp, fp, vals = _knot_range(state, knots, c, ks[0] - 1, ks[-1] + 1)
+    kidx = [k - ks[0] for k in ks]  # window k: knots k-1, k, k+1 (-900, -180, +540 deg)
+    a = [CYCLE_DEG * k + tdc_c - 360.0 for k in ks]
+    nf, ng = int(round(CYCLE_DEG / fine.step_deg)) + 1, int(round(CYCLE_DEG / grid.step_deg)) + 1
+    pf, rf, iaf, badf = _peg_batch(state, fine, c, a, nf, xp, fp, kidx, 3)
+    pg, rg, iag, badg = _peg_batch(state, grid, c, a, ng, xp, fp, kidx, 3)
+    th_f, th_g = _local_grid(fine.step_deg, nf), _local_grid(grid.step_deg, ng)
+    shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
+    i_tdc = (nf - 1) // 2
+    res = []
+    for w, k in enumerate(ks):
+        aw, bw = a[w], a[w] + CYCLE_DEG
+        r = _window_reason(c, aw, bw, int(badf[w]), int(iaf[w]), shift_f, fine.step_deg, vals[w:w + 3])
+        if r is None:
+            r = _window_reason(c, aw, bw, int(badg[w]), int(iag[w]), shift_g, grid.step_deg)
+        if r is not None:
+            res.append(r)
+            continue
+        res.append(CylinderCycle(k, c + 1, aw + 360.0, float(fine.store_t[rf[w] + i_tdc]), th_f, pf[w],
+                                 th_g, pg[w], fp[w:w + 3].copy()))
+    return res
 
 
 @numba.njit(cache=True)
@@ -479,23 +512,44 @@ def merge_owner_reference(theta, base, tdc, half, p_cyl):
     return owner, p_cyl[np.arange(theta.shape[0]), owner]
 
 
-def _engine_cycle(state, knots, k):
-    n = state.n_cylinders
+def _engine_cycles(state: CyclesState, knots: dict, ks: list):
+    """Merged traces of engine cycles ``ks`` (consecutive): :class:`EngineCycle` or reason strings."""
+    cfg, n, grid = state.config, state.n_cylinders, state.grid
+    s = grid.step_deg
     half = 0.5 * CYCLE_DEG / n
-    a = CYCLE_DEG * k + state.config.firing_tdc_deg[0] - half
-    s = state.grid.step_deg
-    rows = int(round((a + CYCLE_DEG - s) / s)) - int(round(a / s)) + 1  # the window of _pegged
-    p_cyl = np.empty((rows, n))
+    a = [CYCLE_DEG * k + cfg.firing_tdc_deg[0] - half for k in ks]
+    rows = int(round((a[0] + CYCLE_DEG - s) / s)) - int(round(a[0] / s)) + 1
+    p_cyl = np.empty((len(ks), rows, n))
+    reasons = [None] * len(ks)
+    shift = int(round(state.phase_deg / s))
     for c in range(n):
-        r = _pegged(state, knots, state.grid, c, a, a + CYCLE_DEG - s, p_cyl[:, c])
-        if isinstance(r, str):
-            return r
-        theta, t = r[0], r[1]
-    owner = np.empty(rows, np.int64)
-    p = np.empty(rows)
-    _merge_owner(theta, CYCLE_DEG * k, np.asarray(state.config.firing_tdc_deg, dtype=np.float64), half,
-                 p_cyl, owner, p)
-    return EngineCycle(k, theta, t, p, owner + 1, p_cyl)
+        spans = [_knot_span(state, c, aw, aw + CYCLE_DEG - s) for aw in a]
+        nkn = spans[0][1] - spans[0][0] + 1  # the same for every cycle (the knots repeat every cycle)
+        xp, fp, vals = _knot_range(state, knots, c, spans[0][0], spans[-1][1])
+        kidx = [lo - spans[0][0] for lo, _hi in spans]
+        _, r0, ia, bad = _peg_batch(state, grid, c, a, rows, xp, fp, kidx, nkn, out=p_cyl[:, :, c])
+        for w in range(len(ks)):
+            if reasons[w] is None:
+                reasons[w] = _window_reason(c, a[w], a[w] + CYCLE_DEG - s, int(bad[w]), int(ia[w]), shift, s,
+                                            vals[kidx[w]:kidx[w] + nkn])
+    tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
+    res = []
+    for w, k in enumerate(ks):
+        if reasons[w] is not None:
+            res.append(reasons[w])
+            continue
+        theta = (ia[w] + shift + np.arange(rows)) * s
+        owner = np.empty(rows, np.int64)
+        p = np.empty(rows)
+        _merge_owner(theta, CYCLE_DEG * k, tdc, half, p_cyl[w], owner, p)
+        res.append(EngineCycle(k, theta, grid.store_t[r0[w]:r0[w] + rows], p, owner + 1, p_cyl[w]))
+    return res
+
+
+def _covered_to(state: CyclesState) -> float:
+    """Convention angle up to which both grids have been delivered."""
+    return min(state.fine.end * state.fine.step_deg, state.grid.end * state.grid.step_deg) \
+        + state.phase_deg - 1.0
 
 
 def _advance(state: CyclesState, final: bool):
@@ -511,25 +565,29 @@ def _advance(state: CyclesState, final: bool):
     ccs, ecs, skipped = [], [], []
     next_k = list(state.next_k)
     for c in range(n):
-        while True:
-            k = next_k[c]
-            need = _bdc_deg(state, c, k + 1) + w
-            if not ready(need, CYCLE_DEG * k + cfg.firing_tdc_deg[c] - 360.0):
-                break
-            r = _cylinder_cycle(state, knots, c, k)
-            (skipped.append(SkippedCycle(k, c + 1, r)) if isinstance(r, str) else ccs.append(r))
-            next_k[c] = k + 1
+        ks = []
+        k = next_k[c]
+        while ready(_bdc_deg(state, c, k + 1) + w, CYCLE_DEG * k + cfg.firing_tdc_deg[c] - 360.0):
+            ks.append(k)
+            k += 1
+        if ks:
+            for k, r in zip(ks, _cylinder_cycles(state, knots, c, ks)):
+                (skipped.append(SkippedCycle(k, c + 1, r)) if isinstance(r, str) else ccs.append(r))
+            next_k[c] = ks[-1] + 1
     half = 0.5 * CYCLE_DEG / n
     k = state.next_engine
+    ks = []
     while True:
         end = CYCLE_DEG * k + cfg.firing_tdc_deg[0] - half + CYCLE_DEG
         need = max(_bdc_deg(state, c, math.floor((end - (cfg.firing_tdc_deg[c] - 180.0))
                                                   / CYCLE_DEG) + 1) for c in range(n)) + w
         if not ready(need, end - CYCLE_DEG):
             break
-        r = _engine_cycle(state, knots, k)
-        (skipped.append(SkippedCycle(k, 0, r)) if isinstance(r, str) else ecs.append(r))
+        ks.append(k)
         k += 1
+    if ks:
+        for ke, r in zip(ks, _engine_cycles(state, knots, ks)):
+            (skipped.append(SkippedCycle(ke, 0, r)) if isinstance(r, str) else ecs.append(r))
     # drop data and knots no pending cycle can need
     oldest = min([CYCLE_DEG * (next_k[c] - 1) + cfg.firing_tdc_deg[c] - 360.0 for c in range(n)]
                  + [CYCLE_DEG * (k - 1) - half])

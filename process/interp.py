@@ -14,27 +14,28 @@ import numpy as np
 @numba.njit(cache=True)
 def _lagrange4(x, y, q, out):
     """``out[j]`` = cubic through the 4 nodes around ``q[j]``; ``q`` sorted within
-    ``[x[1], x[-2]]`` (outside it the nearest 4 nodes extrapolate)."""
+    ``[x[1], x[-2]]`` (outside it the nearest 4 nodes extrapolate).
+
+    Per stencil the weights ``y_i / prod_{k != i}(x_i - x_k)`` are computed once (many
+    queries share a stencil), so a query costs products only, no division.
+    """
     n = x.shape[0]
     i = 1
-    cached = -1  # stencil whose denominators are d0..d3 (the same values, computed once)
-    x0 = x1 = x2 = x3 = d0 = d1 = d2 = d3 = 0.0
+    cached = -1
+    x0 = x1 = x2 = x3 = w0 = w1 = w2 = w3 = 0.0
     for j in range(q.shape[0]):
         v = q[j]
         while i < n - 3 and x[i + 1] <= v:
             i += 1
         if i != cached:
             x0, x1, x2, x3 = x[i - 1], x[i], x[i + 1], x[i + 2]
-            d0 = (x0 - x1) * (x0 - x2) * (x0 - x3)
-            d1 = (x1 - x0) * (x1 - x2) * (x1 - x3)
-            d2 = (x2 - x0) * (x2 - x1) * (x2 - x3)
-            d3 = (x3 - x0) * (x3 - x1) * (x3 - x2)
+            w0 = y[i - 1] / ((x0 - x1) * (x0 - x2) * (x0 - x3))
+            w1 = y[i] / ((x1 - x0) * (x1 - x2) * (x1 - x3))
+            w2 = y[i + 1] / ((x2 - x0) * (x2 - x1) * (x2 - x3))
+            w3 = y[i + 2] / ((x3 - x0) * (x3 - x1) * (x3 - x2))
             cached = i
-        l0 = (v - x1) * (v - x2) * (v - x3) / d0
-        l1 = (v - x0) * (v - x2) * (v - x3) / d1
-        l2 = (v - x0) * (v - x1) * (v - x3) / d2
-        l3 = (v - x0) * (v - x1) * (v - x2) / d3
-        out[j] = l0 * y[i - 1] + l1 * y[i] + l2 * y[i + 1] + l3 * y[i + 2]
+        a, b, c, d = v - x0, v - x1, v - x2, v - x3
+        out[j] = (b * c) * (d * w0 + a * w3) + (a * d) * (c * w1 + b * w2)
 
 
 def lagrange4(x: np.ndarray, y: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_reference", "pmax_refined",
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_many", "cycle_metrics_reference", "pmax_refined",
            "imep_bar", "point_statistics"]
 
 
@@ -220,17 +220,8 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_w
                 break
 
 
-def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
-    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
-
-    The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
-    :func:`~crankpress.process.heat_release.apparent_heat_release_j` (the readable NumPy
-    references the tests compare against), computed in one pass.
-    """
-    cfg = config if config is not None else MetricsConfig()
-    th = cc.theta_local_deg
-    n = th.shape[0]
-    theta0, step = float(th[0]), float(th[-1] - th[0]) / (n - 1)
+def _prepared(geometry: EngineGeometry, cfg: MetricsConfig, theta0: float, step: float, n: int) -> tuple:
+    """The per-grid constants of the kernel (volume table, window indices), cached."""
     key = (geometry, cfg, theta0, step, n)
     prep = _PREPARED.get(key)
     if prep is None:
@@ -243,12 +234,78 @@ def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = N
         if len(_PREPARED) > 256:
             _PREPARED.clear()
         _PREPARED[key] = prep
+    return prep
+
+
+def _grid_of(th: np.ndarray) -> tuple:
+    n = th.shape[0]
+    return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
+
+
+def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
+    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
+
+    The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
+    :func:`~crankpress.process.heat_release.apparent_heat_release_j` (the readable NumPy
+    references the tests compare against), computed in one pass.
+    """
+    cfg = config if config is not None else MetricsConfig()
+    theta0, step, n = _grid_of(cc.theta_local_deg)
     p = cc.p_bar
     if p.dtype != np.float64 or not p.flags.c_contiguous:
         p = np.ascontiguousarray(p, dtype=np.float64)
     out = np.empty(9)
-    _cycle_metrics_kernel(theta0, step, p, *prep, out)
+    _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
     return CycleMetrics(cc.cycle, cc.cylinder, *out.tolist())
+
+
+@numba.njit(cache=True)
+def _cycle_metrics_rows(theta0, step, p_rows, vol, search_lo, search_hi, half_width, degree,
+                        i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
+    """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out`` (n_cycles, 9)."""
+    for r in range(p_rows.shape[0]):
+        _cycle_metrics_kernel(theta0, step, p_rows[r], vol, search_lo, search_hi, half_width, degree,
+                              i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r])
+
+
+def _row_runs(ccs):
+    """Split ``ccs`` into runs whose ``p_bar`` are consecutive rows of one 2-D array (the
+    way :mod:`.cycles` produces them) on the same local grid: (start, stop, rows)."""
+    runs, i = [], 0
+    while i < len(ccs):
+        p, th = ccs[i].p_bar, ccs[i].theta_local_deg
+        base = p.base
+        j = i + 1
+        if (isinstance(base, np.ndarray) and base.ndim == 2 and base.flags.c_contiguous
+                and base.dtype == np.float64 and base.shape[1] == p.shape[0]):
+            ptr0 = base.ctypes.data
+            row0, rem = divmod(p.ctypes.data - ptr0, base.strides[0])
+            if rem == 0 and 0 <= row0 < base.shape[0]:
+                while (j < len(ccs) and ccs[j].p_bar.base is base and ccs[j].theta_local_deg is th
+                       and ccs[j].p_bar.ctypes.data == ptr0 + (row0 + j - i) * base.strides[0]):
+                    j += 1
+                runs.append((i, j, base[row0:row0 + j - i]))
+                i = j
+                continue
+        runs.append((i, j, None))
+        i = j
+    return runs
+
+
+def cycle_metrics_many(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> list:
+    """:func:`cycle_metrics` of many cycles (the same numbers), one kernel call per run of
+    cycles that :mod:`.cycles` produced together."""
+    cfg = config if config is not None else MetricsConfig()
+    res = []
+    for i, j, rows in _row_runs(ccs):
+        if rows is None:
+            res.append(cycle_metrics(ccs[i], geometry, cfg))
+            continue
+        theta0, step, n = _grid_of(ccs[i].theta_local_deg)
+        out = np.empty((j - i, 9))
+        _cycle_metrics_rows(theta0, step, rows, *_prepared(geometry, cfg, theta0, step, n), out)
+        res.extend(CycleMetrics(cc.cycle, cc.cylinder, *v) for cc, v in zip(ccs[i:j], out.tolist()))
+    return res
 
 
 #: Per-grid constants of :func:`cycle_metrics` (volume table, window indices), by

@@ -194,6 +194,9 @@ def pressure_init(calibration: EncoderCalibration | None = None,
                          fir=grid_fir(cfg), timebase_hz=float(timebase_hz))
 
 
+_SIXTH = 1.0 / 6.0
+
+
 @numba.njit(cache=True)
 def _interp_samples(samples, first, u, out):
     """4-point Lagrange cubic through uniformly spaced samples.
@@ -204,10 +207,10 @@ def _interp_samples(samples, first, u, out):
     for j in range(u.shape[0]):
         i0 = int(math.floor(u[j]))
         s = u[j] - i0
-        w0 = -s * (s - 1.0) * (s - 2.0) / 6.0
-        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) / 2.0
-        w2 = -(s + 1.0) * s * (s - 2.0) / 2.0
-        w3 = (s + 1.0) * s * (s - 1.0) / 6.0
+        w0 = -s * (s - 1.0) * (s - 2.0) * _SIXTH
+        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
+        w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
+        w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
         k = i0 - first
         for c in range(samples.shape[1]):
             out[j, c] = (w0 * samples[k - 1, c] + w1 * samples[k, c]
@@ -223,10 +226,10 @@ def _interp_codes4(codes, first, u, scale, offset, out):
     for j in range(u.shape[0]):
         i0 = int(math.floor(u[j]))
         s = u[j] - i0
-        w0 = -s * (s - 1.0) * (s - 2.0) / 6.0
-        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) / 2.0
-        w2 = -(s + 1.0) * s * (s - 2.0) / 2.0
-        w3 = (s + 1.0) * s * (s - 1.0) / 6.0
+        w0 = -s * (s - 1.0) * (s - 2.0) * _SIXTH
+        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
+        w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
+        w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
         k = i0 - first
         out[j, 0] = (w0 * codes[k - 1, 0] + w1 * codes[k, 0] + w2 * codes[k + 1, 0] + w3 * codes[k + 2, 0]) * a0 + b0
         out[j, 1] = (w0 * codes[k - 1, 1] + w1 * codes[k, 1] + w2 * codes[k + 1, 1] + w3 * codes[k + 2, 1]) * a1 + b1
@@ -256,24 +259,50 @@ def _fir_decimate(x, h, ratio, start, n_out, out):
             out[m, c] = acc[c]
 
 
+_U1, _U2, _U3, _U4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+
+
 @numba.njit(cache=True)
 def _fir_decimate4(x, h, ratio, start, n_out, out):
-    """:func:`_fir_decimate` for exactly 4 channels (the channel loop unrolled; the same sums)."""
+    """:func:`_fir_decimate` for exactly 4 channels (the same sums in the same order).
+
+    Two outputs at a time (eight independent accumulator chains instead of four), over
+    the flat row-major buffers with unsigned indices (no negative-index wraparound code
+    in the inner loop).
+    """
     nt = h.shape[0]
-    for m in range(n_out):
-        base = start + m * ratio
+    xf = x.reshape(-1)
+    of = out.reshape(-1)
+    m = 0
+    while m < n_out:
+        pair = m + 1 < n_out
+        i0 = np.uint64((start + m * ratio) * 4)
+        i1 = i0 + np.uint64(ratio * 4) if pair else i0  # (a lone last output: computed twice)
         a0 = a1 = a2 = a3 = 0.0
+        c0 = c1 = c2 = c3 = 0.0
         for k in range(nt):
             hk = h[k]
-            r = base + k
-            a0 += hk * x[r, 0]
-            a1 += hk * x[r, 1]
-            a2 += hk * x[r, 2]
-            a3 += hk * x[r, 3]
-        out[m, 0] = a0
-        out[m, 1] = a1
-        out[m, 2] = a2
-        out[m, 3] = a3
+            i = i0 + _U4 * np.uint64(k)
+            j = i1 + _U4 * np.uint64(k)
+            a0 += hk * xf[i]
+            a1 += hk * xf[i + _U1]
+            a2 += hk * xf[i + _U2]
+            a3 += hk * xf[i + _U3]
+            c0 += hk * xf[j]
+            c1 += hk * xf[j + _U1]
+            c2 += hk * xf[j + _U2]
+            c3 += hk * xf[j + _U3]
+        o = np.uint64(4 * m)
+        of[o] = a0
+        of[o + _U1] = a1
+        of[o + _U2] = a2
+        of[o + _U3] = a3
+        if pair:
+            of[o + _U4] = c0
+            of[o + _U4 + _U1] = c1
+            of[o + _U4 + _U2] = c2
+            of[o + _U4 + _U3] = c3
+        m += 2
 
 
 def _channel_scaling(block: AnalogBlock, col: tuple) -> tuple:
@@ -388,8 +417,8 @@ def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=
     m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
     i0 = np.floor(u[:m]).astype(np.int64)
     s = u[:m] - i0
-    w = np.stack([-s * (s - 1) * (s - 2) / 6, (s + 1) * (s - 1) * (s - 2) / 2,
-                  -(s + 1) * s * (s - 2) / 2, (s + 1) * s * (s - 1) / 6], axis=1)
+    w = np.stack([-s * (s - 1) * (s - 2) * _SIXTH, (s + 1) * (s - 1) * (s - 2) * 0.5,
+                  -(s + 1) * s * (s - 2) * 0.5, (s + 1) * s * (s - 1) * _SIXTH], axis=1)
     k = i0 - first
     vals = sum(w[:, i:i + 1] * samples[k - 1 + i] for i in range(4))
     if scale is not None:
