@@ -35,7 +35,7 @@ from crankpress.process.offline import COALESCE_S
 
 RAW_TOPICS = ["/raw/adc", "/raw/encoder/rev", "/raw/encoder/deg"]
 STAGES = ["edges_step", "revolutions_step", "kinematics_step", "pressure_step", "cycles_step",
-          "_cycle_outputs", "cycle_metrics"]
+          "_cycle_outputs", "cycle_metrics_array"]
 
 
 def read_only(path) -> int:
@@ -66,7 +66,7 @@ def median_time(fn, repeat: int) -> float:
 def stage_split(blocks, cfg) -> tuple[float, dict]:
     """Processing time of ``blocks`` in memory, and the time spent in each stage (s).
 
-    ``_cycle_outputs`` includes ``cycle_metrics``.
+    ``_cycle_outputs`` includes ``cycle_metrics_array``.
     """
     acc: collections.Counter = collections.Counter()
     originals = {name: getattr(P, name) for name in STAGES}
@@ -125,7 +125,7 @@ def main() -> None:
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
     print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")
-    print("stage split (s, one instrumented in-memory run; _cycle_outputs includes cycle_metrics):")
+    print("stage split (s, one instrumented in-memory run; _cycle_outputs includes cycle_metrics_array):")
     for name in STAGES:
         print(f"    {name:18s} {split.get(name, 0.0):7.3f}")
     ok = duration / t_full >= 100.0 and t_full / t_read <= 2.0

@@ -201,10 +201,14 @@ def _put_rows(store, store_t, row, gap, vals, t):
         for c in range(store.shape[0]):
             store[c, row + g] = np.nan
     base = row + gap
-    for i in range(vals.shape[0]):  # one pass over the rows of vals (C order)
-        for c in range(store.shape[0]):
-            store[c, base + i] = vals[i, c]
-        store_t[base + i] = t[i]
+    n = vals.shape[0]
+    for c in range(store.shape[0]):
+        dst = store[c, base:base + n]
+        for i in range(np.uint64(n)):  # unsigned: no wraparound code, the loop vectorises
+            dst[i] = vals[i, c]
+    dst_t = store_t[base:base + n]
+    for i in range(np.uint64(n)):
+        dst_t[i] = t[i]
 
 
 def put_rows_reference(store, store_t, row, gap, vals, t):
@@ -278,31 +282,46 @@ def _first_at_or_above(x, i_abs, step, n, strict):
 
 
 @numba.njit(cache=True)
-def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out):
+def _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, x0, f0):
+    """``p_out[j] = v[j] + (slope * ((i_abs + j) * step - x0) + f0)`` for ``lo <= j < hi``.
+
+    Unsigned indices and the float index table ``index_f[j] = j`` keep the loop free of
+    negative-index wraparound and int-to-float conversions, so LLVM vectorises it; the
+    arithmetic is the same (integers below 2**53 are exact in float64).
+    """
+    for j in range(np.uint64(lo), np.uint64(hi)):
+        p_out[j] = v[j] + (slope * ((i_abs_f + index_f[j]) * step - x0) + f0)
+
+
+@numba.njit(cache=True)
+def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, index_f):
     """Pegged window: ``p_out[j] = values[r0 + j] + interp(theta_j, xp, fp)`` at
-    ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending).
+    ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending);
+    ``index_f`` is ``arange(>= n)`` as float64.
 
     Returns the first ``j`` whose sample is NaN (a hole), or -1 when the window is
     complete (a NaN knot value is not a hole: the caller reports it).
     """
     m = xp.shape[0]
+    v = values[r0:r0 + n]
+    i_abs_f = float(i_abs)
     # piecewise: x <= xp[0] -> fp[0]; xp[k] <= x < xp[k+1] -> line k; x >= xp[-1] -> fp[-1]
     ja = _first_at_or_above(xp[0], i_abs, step, n, True)
-    for j in range(ja):
-        p_out[j] = values[r0 + j] + fp[0]
+    _peg_segment(v, p_out, index_f, 0, ja, i_abs_f, step, 0.0, 0.0, fp[0])
     lo = ja
     for k in range(m - 1):
         hi = max(lo, _first_at_or_above(xp[k + 1], i_abs, step, n, False))
-        slope, x0, f0 = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]), xp[k], fp[k]
-        for j in range(lo, hi):
-            p_out[j] = values[r0 + j] + (slope * ((i_abs + j) * step - x0) + f0)
+        slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
+        _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, xp[k], fp[k])
         lo = hi
-    for j in range(lo, n):
-        p_out[j] = values[r0 + j] + fp[m - 1]
-    for j in range(n):
-        v = values[r0 + j]
-        if v != v:
-            return j
+    _peg_segment(v, p_out, index_f, lo, n, i_abs_f, step, 0.0, 0.0, fp[m - 1])
+    hole = False
+    for j in range(np.uint64(n)):  # branch-free scan first: holes are rare
+        hole |= v[j] != v[j]
+    if hole:
+        for j in range(n):
+            if v[j] != v[j]:
+                return j
     return -1
 
 
@@ -311,7 +330,7 @@ def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=
     """:func:`_peg_into`, and ``theta_out[j] = theta_j - theta_sub`` (e.g. local angles)."""
     for j in range(n):
         theta_out[j] = (i_abs + j) * step - theta_sub
-    return _peg_into(values, r0, n, i_abs, step, xp, fp, p_out)
+    return _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, np.arange(n) * 1.0)
 
 
 @numba.njit(cache=True)
@@ -320,12 +339,13 @@ def _peg_windows(values, r0, n, i_abs, step, xp, fp, kidx, nkn, out, bad):
     ``r0[w]`` (skipped, ``bad[w] = -2``, if negative) and angle index ``i_abs[w]``, is
     pegged with knots ``xp/fp[kidx[w]:kidx[w] + nkn]`` into ``out[w]``; ``bad[w]`` gets
     :func:`_peg_into`'s result."""
+    index_f = np.arange(n) * 1.0
     for w in range(r0.shape[0]):
         if r0[w] < 0:
             bad[w] = -2
             continue
         k = kidx[w]
-        bad[w] = _peg_into(values, r0[w], n, i_abs[w], step, xp[k:k + nkn], fp[k:k + nkn], out[w])
+        bad[w] = _peg_into(values, r0[w], n, i_abs[w], step, xp[k:k + nkn], fp[k:k + nkn], out[w], index_f)
 
 
 def peg_reference(values, r0, n, i_abs, step, xp, fp, theta_sub=0.0):

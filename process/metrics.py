@@ -26,7 +26,7 @@ import numpy as np
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_many", "cycle_metrics_reference", "pmax_refined",
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_many", "cycle_metrics_array", "cycle_metrics_reference", "pmax_refined",
            "imep_bar", "point_statistics"]
 
 
@@ -102,6 +102,34 @@ def _volume_table(geometry: EngineGeometry, theta0_deg: float, step_deg: float, 
 
 
 @numba.njit(cache=True)
+def _solve_small(a, b):
+    """``a x = b`` for a small dense system by Gaussian elimination with partial pivoting
+    (``a``, ``b`` are overwritten); a LAPACK call costs more than the arithmetic here."""
+    m = b.shape[0]
+    for col in range(m):
+        piv = col
+        for r in range(col + 1, m):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if piv != col:
+            for c in range(m):
+                a[col, c], a[piv, c] = a[piv, c], a[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, m):
+            f = a[r, col] / a[col, col]
+            for c in range(col, m):
+                a[r, c] -= f * a[col, c]
+            b[r] -= f * b[col]
+    x = np.empty(m)
+    for r in range(m - 1, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, m):
+            acc -= a[r, c] * x[c]
+        x[r] = acc / a[r, r]
+    return x
+
+
+@numba.njit(cache=True)
 def _poly_max(x, y, degree):
     """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
     nearest a stationary point (grid search at 0.01, then Newton on the derivative)."""
@@ -121,7 +149,7 @@ def _poly_max(x, y, degree):
     for r in range(m):
         for c in range(m):
             a[r, c] = sx[r + c]
-    coef = np.linalg.solve(a, b)  # ascending powers
+    coef = _solve_small(a, b)  # ascending powers
     # coarse search (step 0.01), then Newton: the nearest stationary point of the maximum
     n_grid = 201
     vals = np.empty(n_grid)
@@ -154,9 +182,37 @@ def _poly_max(x, y, degree):
     return v, u
 
 
+def trapezoid_weights(vol: np.ndarray, i0: int, i1: int) -> np.ndarray:
+    """Weights ``w`` with ``sum_j p_j w_j`` = the trapezoidal ``sum p dV`` over points
+    ``i0 .. i1 - 1`` (zero elsewhere): ``w_j = (V_{j+1} - V_{j-1}) / 2`` inside, half
+    steps at the ends."""
+    w = np.zeros(vol.shape[0])
+    if i1 - i0 >= 2:
+        dv = np.diff(vol[i0:i1])
+        w[i0:i1 - 1] += 0.5 * dv
+        w[i0 + 1:i1] += 0.5 * dv
+    return w
+
+
 @numba.njit(cache=True)
-def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_width, degree,
-                          i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
+def _dot4(x, w, i0, i1):
+    """``sum_{i0 <= j < i1} x_j w_j`` in four interleaved partial sums (unsigned indices:
+    the loop vectorises)."""
+    s0 = s1 = s2 = s3 = 0.0
+    n4 = i0 + (i1 - i0) // 4 * 4
+    for j in range(np.uint64(i0), np.uint64(n4), np.uint64(4)):
+        s0 += x[j] * w[j]
+        s1 += x[j + np.uint64(1)] * w[j + np.uint64(1)]
+        s2 += x[j + np.uint64(2)] * w[j + np.uint64(2)]
+        s3 += x[j + np.uint64(3)] * w[j + np.uint64(3)]
+    for j in range(n4, i1):
+        s0 += x[j] * w[j]
+    return (s0 + s1) + (s2 + s3)
+
+
+@numba.njit(cache=True)
+def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, search_hi, half_width,
+                          degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """All per-cycle figures of one cylinder cycle on a uniform local grid.
 
     ``out`` <- pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep, mfb10, mfb50, mfb90, heat_j.
@@ -164,45 +220,35 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, search_lo, search_hi, half_w
     n = p_bar.shape[0]
     ia = int(np.ceil((search_lo - theta0) / step - 1e-6))
     ib = int(np.ceil((search_hi - theta0) / step - 1e-6))
-    i = ia
-    for j in range(ia, ib):
-        if p_bar[j] > p_bar[i]:
-            i = j
+    best = np.uint64(ia)
+    for j in range(np.uint64(ia), np.uint64(ib)):
+        if p_bar[j] > p_bar[best]:
+            best = j
+    i = int(best)
     h = max(1, int(np.round(half_width / step)))
     lo, hi = max(i - h, 0), min(i + h + 1, n)
     x = (theta0 + step * np.arange(lo, hi) - (theta0 + step * i)) / half_width
     pmax, u = _poly_max(x, p_bar[lo:hi], degree)
     out[0] = pmax
     out[1] = theta0 + step * i + u * half_width
-    # trapezoids over three ranges (before, within and after the gross window), each
-    # summed in two interleaved partial sums; net = all three, gross = the middle one
-    sums = np.zeros(3)
-    bounds = (0, max(min(i_gross0, n - 1), 0), max(min(i_gross1 - 1, n - 1), 0), n - 1)
-    for r in range(3):
-        s0 = s1 = 0.0
-        j = bounds[r]
-        stop = max(bounds[r + 1], bounds[r])
-        while j + 1 < stop:
-            s0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-            s1 += 0.5 * (p_bar[j + 1] + p_bar[j + 2]) * (vol[j + 2] - vol[j + 1])
-            j += 2
-        if j < stop:
-            s0 += 0.5 * (p_bar[j] + p_bar[j + 1]) * (vol[j + 1] - vol[j])
-        sums[r] = s0 + s1
-    gross = sums[1]
-    net = (sums[0] + sums[1]) + sums[2]
+    # trapezoids sum p dV as sum p_j w_j (trapezoid weights of the range, prepared once)
+    net = _dot4(p_bar, w_net, 0, n)
+    gross = _dot4(p_bar, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
     out[2] = net / v_swept
     out[3] = gross / v_swept
     out[4] = (gross - net) / v_swept
     m = i_hr1 - i_hr0
     q = np.empty(m)
-    q[0] = 0.0
     inv = 1.0 / (n_poly - 1.0)
+    pw, vw = p_bar[i_hr0:i_hr1], vol[i_hr0:i_hr1]
+    q[0] = 0.0
+    for j in range(np.uint64(1), np.uint64(m)):  # the increments (vectorised), then their running sum
+        a = j - np.uint64(1)
+        pm = 0.5 * (pw[a] + pw[j]) * 1.0e5
+        vm = 0.5 * (vw[a] + vw[j])
+        q[j] = (n_poly * pm * (vw[j] - vw[a]) + vm * (pw[j] - pw[a]) * 1.0e5) * inv
     for j in range(1, m):
-        a, b = i_hr0 + j - 1, i_hr0 + j
-        pm = 0.5 * (p_bar[a] + p_bar[b]) * 1.0e5
-        vm = 0.5 * (vol[a] + vol[b])
-        q[j] = q[j - 1] + (n_poly * pm * (vol[b] - vol[a]) + vm * (p_bar[b] - p_bar[a]) * 1.0e5) * inv
+        q[j] += q[j - 1]
     total = q[m - 1]
     out[8] = total
     fractions = (0.1, 0.5, 0.9)
@@ -227,7 +273,8 @@ def _prepared(geometry: EngineGeometry, cfg: MetricsConfig, theta0: float, step:
     if prep is None:
         vol = _volume_table(geometry, theta0, step, n)
         idx = lambda a: int(np.ceil((a - theta0) / step - 1e-6))  # noqa: E731 - first index >= angle
-        prep = (vol, float(cfg.pmax_search_deg[0]), float(cfg.pmax_search_deg[1]),
+        g0, g1 = max(min(idx(-180.0), n - 1), 0), max(min(idx(180.0) + 1, n), 0)
+        prep = (vol, trapezoid_weights(vol, 0, n), trapezoid_weights(vol, g0, g1), float(cfg.pmax_search_deg[0]), float(cfg.pmax_search_deg[1]),
                 float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree), idx(-180.0), idx(180.0) + 1,
                 idx(cfg.hr_window_deg[0]), idx(cfg.hr_window_deg[1]) + 1, float(cfg.polytropic_n),
                 float(geometry.swept_volume_m3))
@@ -260,12 +307,12 @@ def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = N
 
 
 @numba.njit(cache=True)
-def _cycle_metrics_rows(theta0, step, p_rows, vol, search_lo, search_hi, half_width, degree,
-                        i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
+def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, search_hi, half_width,
+                        degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out`` (n_cycles, 9)."""
     for r in range(p_rows.shape[0]):
-        _cycle_metrics_kernel(theta0, step, p_rows[r], vol, search_lo, search_hi, half_width, degree,
-                              i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r])
+        _cycle_metrics_kernel(theta0, step, p_rows[r], vol, w_net, w_gross, search_lo, search_hi,
+                              half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r])
 
 
 def _row_runs(ccs):
@@ -278,11 +325,12 @@ def _row_runs(ccs):
         j = i + 1
         if (isinstance(base, np.ndarray) and base.ndim == 2 and base.flags.c_contiguous
                 and base.dtype == np.float64 and base.shape[1] == p.shape[0]):
-            ptr0 = base.ctypes.data
-            row0, rem = divmod(p.ctypes.data - ptr0, base.strides[0])
+            ptr0, stride = base.__array_interface__["data"][0], base.strides[0]
+            row0, rem = divmod(p.__array_interface__["data"][0] - ptr0, stride)
             if rem == 0 and 0 <= row0 < base.shape[0]:
-                while (j < len(ccs) and ccs[j].p_bar.base is base and ccs[j].theta_local_deg is th
-                       and ccs[j].p_bar.ctypes.data == ptr0 + (row0 + j - i) * base.strides[0]):
+                while (j < len(ccs) and row0 + j - i < base.shape[0] and ccs[j].p_bar.base is base
+                       and ccs[j].theta_local_deg is th
+                       and ccs[j].p_bar.__array_interface__["data"][0] == ptr0 + (row0 + j - i) * stride):
                     j += 1
                 runs.append((i, j, base[row0:row0 + j - i]))
                 i = j
@@ -292,20 +340,27 @@ def _row_runs(ccs):
     return runs
 
 
-def cycle_metrics_many(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> list:
-    """:func:`cycle_metrics` of many cycles (the same numbers), one kernel call per run of
-    cycles that :mod:`.cycles` produced together."""
+def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> np.ndarray:
+    """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
+    order of :class:`CycleMetrics` after ``cylinder``; one kernel call per run of cycles
+    that :mod:`.cycles` produced together."""
     cfg = config if config is not None else MetricsConfig()
-    res = []
+    out = np.empty((len(ccs), 9))
     for i, j, rows in _row_runs(ccs):
-        if rows is None:
-            res.append(cycle_metrics(ccs[i], geometry, cfg))
-            continue
         theta0, step, n = _grid_of(ccs[i].theta_local_deg)
-        out = np.empty((j - i, 9))
-        _cycle_metrics_rows(theta0, step, rows, *_prepared(geometry, cfg, theta0, step, n), out)
-        res.extend(CycleMetrics(cc.cycle, cc.cylinder, *v) for cc, v in zip(ccs[i:j], out.tolist()))
-    return res
+        prep = _prepared(geometry, cfg, theta0, step, n)
+        if rows is None:
+            p = np.ascontiguousarray(ccs[i].p_bar, dtype=np.float64)
+            _cycle_metrics_kernel(theta0, step, p, *prep, out[i])
+        else:
+            _cycle_metrics_rows(theta0, step, rows, *prep, out[i:j])
+    return out
+
+
+def cycle_metrics_many(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> list:
+    """:func:`cycle_metrics` of many cycles (the same numbers), batched."""
+    vals = cycle_metrics_array(ccs, geometry, config).tolist()
+    return [CycleMetrics(cc.cycle, cc.cylinder, *v) for cc, v in zip(ccs, vals)]
 
 
 #: Per-grid constants of :func:`cycle_metrics` (volume table, window indices), by

@@ -25,7 +25,7 @@ from .calibration import EncoderCalibration
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import EdgeState, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
-from .metrics import MetricsConfig, cycle_metrics_many
+from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
 from .revolutions import RevolutionState, revolutions_step
 
@@ -104,11 +104,11 @@ def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
         t0 = float(ec.t_s[0])
         out.append(B.CylinderPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_cyl_bar, t0))
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
-    for cc, m in zip(cyc_out.cylinder_cycles,
-                     cycle_metrics_many(cyc_out.cylinder_cycles, cfg.geometry, cfg.metrics)):
-        out.append(B.CycleMetrics(cc.cycle, cc.cylinder, cc.firing_tdc_deg, m.pmax_bar, m.theta_pmax_deg,
-                                  m.imep_net_bar, m.imep_gross_bar, m.pmep_bar, m.mfb10_deg, m.mfb50_deg,
-                                  m.mfb90_deg, cc.t_firing_tdc_s))
+    ccs = cyc_out.cylinder_cycles
+    # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
+    for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics).tolist()):
+        out.append(B.CycleMetrics(cc.cycle, cc.cylinder, cc.firing_tdc_deg, m[0], m[1], m[2], m[3], m[4],
+                                  m[5], m[6], m[7], cc.t_firing_tdc_s))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",

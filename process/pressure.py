@@ -195,6 +195,7 @@ def pressure_init(calibration: EncoderCalibration | None = None,
 
 
 _SIXTH = 1.0 / 6.0
+_U1, _U2, _U3, _U4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
 
 
 @numba.njit(cache=True)
@@ -230,11 +231,11 @@ def _interp_codes4(codes, first, u, scale, offset, out):
         w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
         w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
         w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
-        k = i0 - first
-        out[j, 0] = (w0 * codes[k - 1, 0] + w1 * codes[k, 0] + w2 * codes[k + 1, 0] + w3 * codes[k + 2, 0]) * a0 + b0
-        out[j, 1] = (w0 * codes[k - 1, 1] + w1 * codes[k, 1] + w2 * codes[k + 1, 1] + w3 * codes[k + 2, 1]) * a1 + b1
-        out[j, 2] = (w0 * codes[k - 1, 2] + w1 * codes[k, 2] + w2 * codes[k + 1, 2] + w3 * codes[k + 2, 2]) * a2 + b2
-        out[j, 3] = (w0 * codes[k - 1, 3] + w1 * codes[k, 3] + w2 * codes[k + 1, 3] + w3 * codes[k + 2, 3]) * a3 + b3
+        k = np.uint64(i0 - first)  # >= 1 (the caller's contract): unsigned, no wraparound code
+        out[j, 0] = (w0 * codes[k - _U1, 0] + w1 * codes[k, 0] + w2 * codes[k + _U1, 0] + w3 * codes[k + _U2, 0]) * a0 + b0
+        out[j, 1] = (w0 * codes[k - _U1, 1] + w1 * codes[k, 1] + w2 * codes[k + _U1, 1] + w3 * codes[k + _U2, 1]) * a1 + b1
+        out[j, 2] = (w0 * codes[k - _U1, 2] + w1 * codes[k, 2] + w2 * codes[k + _U1, 2] + w3 * codes[k + _U2, 2]) * a2 + b2
+        out[j, 3] = (w0 * codes[k - _U1, 3] + w1 * codes[k, 3] + w2 * codes[k + _U1, 3] + w3 * codes[k + _U2, 3]) * a3 + b3
 
 
 @numba.njit(cache=True)
@@ -257,9 +258,6 @@ def _fir_decimate(x, h, ratio, start, n_out, out):
                 acc[c] += hk * x[base + k, c]
         for c in range(nc):
             out[m, c] = acc[c]
-
-
-_U1, _U2, _U3, _U4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
 
 
 @numba.njit(cache=True)
