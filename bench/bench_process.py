@@ -46,7 +46,7 @@ def read_only(path) -> int:
 
 
 def read_and_process(path, cfg) -> int:
-    """What `crankpress process` does with a file: read, coalesce into ~1 s runs, process."""
+    """What `crankpress process` does with a file: read, coalesce into ~2 s runs, process."""
     blocks = coalesce((b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS)), COALESCE_S)
     n = 0
     for _ in P.process_blocks_live(blocks, cfg):
@@ -121,7 +121,7 @@ def main() -> None:
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
-    print(f"(b) read + process (offline, ~1 s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
+    print(f"(b) read + process (offline, ~2 s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
     print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")

@@ -122,9 +122,14 @@ class SkippedCycle:
 
 @dataclass(frozen=True)
 class CyclesOut:
+    """Output of one step. ``fine_runs``: (index into ``cylinder_cycles``, rows) of runs
+    of consecutive cycles whose fine ``p_bar`` are the consecutive ``rows`` (n, n_fine) of
+    one array, so that downstream kernels can take them in one call."""
+
     cylinder_cycles: tuple = ()
     engine_cycles: tuple = ()
     skipped: tuple = ()
+    fine_runs: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -400,35 +405,53 @@ def _bdc_deg(state: CyclesState, c: int, k: int) -> float:
     return CYCLE_DEG * k + state.config.firing_tdc_deg[c] - 180.0
 
 
+@numba.njit(cache=True)
+def _knot_means(man, cyl, r0, r1, out):
+    """``out[i] = mean(man[r0:r1]) - mean(cyl[r0:r1])`` per window (:func:`_column_mean`
+    arithmetic); NaN if a window is out of range (``r0 < 0``) or holds a NaN."""
+    for i in range(r0.shape[0]):
+        if r0[i] < 0:
+            out[i] = np.nan
+            continue
+        mm = _column_mean(man, r0[i], r1[i])
+        mc = _column_mean(cyl, r0[i], r1[i])
+        out[i] = mm - mc
+
+
 def _knot(state: CyclesState, knots: dict, c: int, k: int):
     """Offset (bar) at intake BDC (c, k), or a reason string; cached in ``knots``."""
-    if (c, k) in knots:
-        return knots[(c, k)]
-    b = _bdc_deg(state, c, k) - state.phase_deg  # trigger frame
+    if (c, k) not in knots:
+        _knots_into(state, knots, c, [k])
+    return knots[(c, k)]
+
+
+def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
+    """Compute the knots (c, k) for ``ks`` (one kernel call) and cache them in ``knots``."""
     w = state.config.peg_half_width_deg
     buf = state.fine
-    ia, ib = int(round((b - w) / buf.step_deg)), int(round((b + w) / buf.step_deg)) + 1
-    man = cyl = None
-    if ia >= buf.first and ib <= buf.first + buf.length:  # both means over the same window
-        r0, r1 = ia - buf.store_first, ib - buf.store_first
-        mm, mc = _column_mean(buf.store[state.n_cylinders], r0, r1), _column_mean(buf.store[c], r0, r1)
-        man = None if mm != mm else float(mm)
-        cyl = None if mc != mc else float(mc)
-    if man is None or cyl is None:
-        val = f"intake BDC of cylinder {c + 1} at {b + state.phase_deg:.1f} deg is not covered"
-    else:
-        val = man - cyl
-    knots[(c, k)] = val
-    return val
+    s = buf.step_deg
+    b = np.array([_bdc_deg(state, c, k) for k in ks]) - state.phase_deg  # trigger frame
+    ia = np.rint((b - w) / s).astype(np.int64)
+    ib = np.rint((b + w) / s).astype(np.int64) + 1
+    inside = (ia >= buf.first) & (ib <= buf.first + buf.length)  # both means over the same window
+    r0 = np.where(inside, ia - buf.store_first, -1)
+    vals = np.empty(len(ks))
+    _knot_means(buf.store[state.n_cylinders], buf.store[c], r0, ib - buf.store_first, vals)
+    for k, bk, v in zip(ks, b.tolist(), vals.tolist()):
+        knots[(c, k)] = (v if v == v else
+                         f"intake BDC of cylinder {c + 1} at {bk + state.phase_deg:.1f} deg is not covered")
 
 
 def _knot_range(state: CyclesState, knots: dict, c: int, k_lo: int, k_hi: int):
     """Intake-BDC knots ``k_lo .. k_hi`` of cylinder ``c``: angles ``xp`` (convention
     frame), offsets ``fp`` (NaN where not covered) and the values or reason strings."""
     tdc_c = state.config.firing_tdc_deg[c]
-    vals = [knots[(c, k)] if (c, k) in knots else _knot(state, knots, c, k) for k in range(k_lo, k_hi + 1)]
+    missing = [k for k in range(k_lo, k_hi + 1) if (c, k) not in knots]
+    if missing:
+        _knots_into(state, knots, c, missing)
+    vals = [knots[(c, k)] for k in range(k_lo, k_hi + 1)]
     fp = np.array([np.nan if v.__class__ is str else v for v in vals])
-    xp = np.array([CYCLE_DEG * k + tdc_c - 180.0 for k in range(k_lo, k_hi + 1)])  # = _bdc_deg
+    xp = CYCLE_DEG * np.arange(k_lo, k_hi + 1) + (tdc_c - 180.0)  # = _bdc_deg
     return xp, fp, vals
 
 
@@ -450,11 +473,11 @@ def _peg_batch(state: CyclesState, buf: _Buf, c: int, a_deg: list, n_rows: int, 
     """
     s = buf.step_deg
     shift = int(round(state.phase_deg / s))
-    ia = np.array([int(round(a / s)) - shift for a in a_deg], dtype=np.int64)
+    ia = np.rint(np.asarray(a_deg) / s).astype(np.int64) - shift  # (rint = round: half to even)
     inside = (ia >= buf.first) & (ia + n_rows <= buf.first + buf.length)
     r0 = np.where(inside, ia - buf.store_first, -1)
-    p = np.empty((len(a_deg), n_rows)) if out is None else out
-    bad = np.empty(len(a_deg), np.int64)
+    p = np.empty((ia.shape[0], n_rows)) if out is None else out
+    bad = np.empty(ia.shape[0], np.int64)
     _peg_windows(buf.store[c], r0, n_rows, ia + shift, s, xp, fp, np.asarray(kidx, dtype=np.int64), nkn, p, bad)
     return p, r0, ia, bad
 
@@ -482,31 +505,45 @@ def _local_grid(step_deg: float, n: int) -> np.ndarray:
 
 
 def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
-    """Cylinder cycles ``ks`` (consecutive) of cylinder ``c``: a list of
-    :class:`CylinderCycle` or reason strings."""
+    """Cylinder cycles ``ks`` (consecutive) of cylinder ``c``.
+
+    Returns a list of :class:`CylinderCycle` or reason strings (one per cycle), and the
+    runs of consecutive produced cycles, whose fine pressures are consecutive rows of one
+    array: (index of the first in the list, rows) - for batch kernels downstream.
+    """
     tdc_c = state.config.firing_tdc_deg[c]
     fine, grid = state.fine, state.grid
     xp, fp, vals = _knot_range(state, knots, c, ks[0] - 1, ks[-1] + 1)
-    kidx = [k - ks[0] for k in ks]  # window k: knots k-1, k, k+1 (-900, -180, +540 deg)
-    a = [CYCLE_DEG * k + tdc_c - 360.0 for k in ks]
+    kidx = np.arange(len(ks))  # window k: knots k-1, k, k+1 (-900, -180, +540 deg)
+    a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + (tdc_c - 360.0)
     nf, ng = int(round(CYCLE_DEG / fine.step_deg)) + 1, int(round(CYCLE_DEG / grid.step_deg)) + 1
     pf, rf, iaf, badf = _peg_batch(state, fine, c, a, nf, xp, fp, kidx, 3)
     pg, rg, iag, badg = _peg_batch(state, grid, c, a, ng, xp, fp, kidx, 3)
+    knot_ok = np.isfinite(fp)
+    ok = ((badf == -1) & (badg == -1) & knot_ok[:-2] & knot_ok[1:-1] & knot_ok[2:]).tolist()
     th_f, th_g = _local_grid(fine.step_deg, nf), _local_grid(grid.step_deg, ng)
-    shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
     i_tdc = (nf - 1) // 2
-    res = []
+    t_tdc = fine.store_t[np.where(rf >= 0, rf + i_tdc, 0)].tolist()
+    res, runs, run0 = [], [], None
     for w, k in enumerate(ks):
-        aw, bw = a[w], a[w] + CYCLE_DEG
+        if ok[w]:
+            if run0 is None:
+                run0 = w
+            res.append(CylinderCycle(k, c + 1, float(a[w]) + 360.0, t_tdc[w], th_f, pf[w], th_g, pg[w],
+                                     fp[w:w + 3].copy()))
+            continue
+        if run0 is not None:
+            runs.append((run0, pf[run0:w]))
+            run0 = None
+        aw, bw = float(a[w]), float(a[w]) + CYCLE_DEG
+        shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
         r = _window_reason(c, aw, bw, int(badf[w]), int(iaf[w]), shift_f, fine.step_deg, vals[w:w + 3])
         if r is None:
             r = _window_reason(c, aw, bw, int(badg[w]), int(iag[w]), shift_g, grid.step_deg)
-        if r is not None:
-            res.append(r)
-            continue
-        res.append(CylinderCycle(k, c + 1, aw + 360.0, float(fine.store_t[rf[w] + i_tdc]), th_f, pf[w],
-                                 th_g, pg[w], fp[w:w + 3].copy()))
-    return res
+        res.append(r)
+    if run0 is not None:
+        runs.append((run0, pf[run0:]))
+    return res, runs
 
 
 @numba.njit(cache=True)
@@ -537,28 +574,30 @@ def _engine_cycles(state: CyclesState, knots: dict, ks: list):
     cfg, n, grid = state.config, state.n_cylinders, state.grid
     s = grid.step_deg
     half = 0.5 * CYCLE_DEG / n
-    a = [CYCLE_DEG * k + cfg.firing_tdc_deg[0] - half for k in ks]
+    a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + (cfg.firing_tdc_deg[0] - half)
     rows = int(round((a[0] + CYCLE_DEG - s) / s)) - int(round(a[0] / s)) + 1
     p_cyl = np.empty((len(ks), rows, n))
     reasons = [None] * len(ks)
     shift = int(round(state.phase_deg / s))
     for c in range(n):
-        spans = [_knot_span(state, c, aw, aw + CYCLE_DEG - s) for aw in a]
-        nkn = spans[0][1] - spans[0][0] + 1  # the same for every cycle (the knots repeat every cycle)
-        xp, fp, vals = _knot_range(state, knots, c, spans[0][0], spans[-1][1])
-        kidx = [lo - spans[0][0] for lo, _hi in spans]
+        lo0, hi0 = _knot_span(state, c, float(a[0]), float(a[0]) + CYCLE_DEG - s)
+        nkn = hi0 - lo0 + 1  # the same for every cycle: the knots repeat every cycle
+        kidx = np.arange(len(ks))
+        xp, fp, vals = _knot_range(state, knots, c, lo0, hi0 + len(ks) - 1)
         _, r0, ia, bad = _peg_batch(state, grid, c, a, rows, xp, fp, kidx, nkn, out=p_cyl[:, :, c])
-        for w in range(len(ks)):
+        fine_knots = np.isfinite(fp)
+        ok = (bad == -1) & np.all([fine_knots[j:j + len(ks)] for j in range(nkn)], axis=0)
+        for w in np.flatnonzero(~ok).tolist():
             if reasons[w] is None:
-                reasons[w] = _window_reason(c, a[w], a[w] + CYCLE_DEG - s, int(bad[w]), int(ia[w]), shift, s,
-                                            vals[kidx[w]:kidx[w] + nkn])
+                reasons[w] = _window_reason(c, float(a[w]), float(a[w]) + CYCLE_DEG - s, int(bad[w]), int(ia[w]),
+                                            shift, s, vals[w:w + nkn])
     tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
     res = []
     for w, k in enumerate(ks):
         if reasons[w] is not None:
             res.append(reasons[w])
             continue
-        theta = (ia[w] + shift + np.arange(rows)) * s
+        theta = (int(ia[w]) + shift + np.arange(rows)) * s
         owner = np.empty(rows, np.int64)
         p = np.empty(rows)
         _merge_owner(theta, CYCLE_DEG * k, tdc, half, p_cyl[w], owner, p)
@@ -582,7 +621,7 @@ def _advance(state: CyclesState, final: bool):
     def ready(need, start):
         return start < data_end if final else need <= covered
 
-    ccs, ecs, skipped = [], [], []
+    ccs, ecs, skipped, fine_runs = [], [], [], []
     next_k = list(state.next_k)
     for c in range(n):
         ks = []
@@ -591,8 +630,15 @@ def _advance(state: CyclesState, final: bool):
             ks.append(k)
             k += 1
         if ks:
-            for k, r in zip(ks, _cylinder_cycles(state, knots, c, ks)):
+            res, runs = _cylinder_cycles(state, knots, c, ks)
+            base = len(ccs)
+            for k, r in zip(ks, res):
                 (skipped.append(SkippedCycle(k, c + 1, r)) if isinstance(r, str) else ccs.append(r))
+            # run start: its index among this cylinder's produced cycles -> index in ccs
+            n_before = [0]
+            for r in res:
+                n_before.append(n_before[-1] + (not isinstance(r, str)))
+            fine_runs.extend((base + n_before[i], rows) for i, rows in runs)
             next_k[c] = ks[-1] + 1
     half = 0.5 * CYCLE_DEG / n
     k = state.next_engine
@@ -616,7 +662,7 @@ def _advance(state: CyclesState, final: bool):
     state = evolve(state, knots=knots, next_k=tuple(next_k), next_engine=k,
                     fine=_trim(state.fine, int(math.floor(lo / state.fine.step_deg))),
                     grid=_trim(state.grid, int(math.floor(lo / state.grid.step_deg))))
-    return state, CyclesOut(tuple(ccs), tuple(ecs), tuple(skipped))
+    return state, CyclesOut(tuple(ccs), tuple(ecs), tuple(skipped), tuple(fine_runs))
 
 
 def _start(state: CyclesState, phase: float) -> CyclesState:

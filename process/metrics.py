@@ -340,13 +340,23 @@ def _row_runs(ccs):
     return runs
 
 
-def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> np.ndarray:
+def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None,
+                        runs=None) -> np.ndarray:
     """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
     order of :class:`CycleMetrics` after ``cylinder``; one kernel call per run of cycles
-    that :mod:`.cycles` produced together."""
+    that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``, found
+    from the arrays if not given)."""
     cfg = config if config is not None else MetricsConfig()
     out = np.empty((len(ccs), 9))
-    for i, j, rows in _row_runs(ccs):
+    if runs is None:
+        spans = _row_runs(ccs)
+    else:  # (start, rows): fill the gaps between runs with single cycles
+        spans, i = [], 0
+        for start, rows in runs:
+            spans += [(k, k + 1, None) for k in range(i, start)] + [(start, start + rows.shape[0], rows)]
+            i = start + rows.shape[0]
+        spans += [(k, k + 1, None) for k in range(i, len(ccs))]
+    for i, j, rows in spans:
         theta0, step, n = _grid_of(ccs[i].theta_local_deg)
         prep = _prepared(geometry, cfg, theta0, step, n)
         if rows is None:

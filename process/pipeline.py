@@ -106,7 +106,7 @@ def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
     ccs = cyc_out.cylinder_cycles
     # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
-    for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics).tolist()):
+    for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()):
         out.append(B.CycleMetrics(cc.cycle, cc.cylinder, cc.firing_tdc_deg, m[0], m[1], m[2], m[3], m[4],
                                   m[5], m[6], m[7], cc.t_firing_tdc_s))
     for sk in cyc_out.skipped:
