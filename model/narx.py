@@ -28,6 +28,7 @@ Example
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -436,46 +437,163 @@ def _forward(WT, V, x, s, h):
     return y
 
 
+# ---- closed-loop kernel ------------------------------------------------------------
+#
+# The closed loop is throughput-bound (breaking the y(t-1) dependency does not make it
+# faster), so the kernel is built for few instructions and short independent chains:
+#
+# * one kernel per regressor layout (n_inputs, d, l): with constant tap counts the tap
+#   loops unroll and each pre-activation is one vectorised pass over the neurons with the
+#   accumulator in a register (with run-time counts LLVM accumulates through memory or
+#   vectorises the tap loop as a reduction);
+# * the exogenous part of ``W x`` of the next block is computed between the steps of the
+#   current one (independent work for the out-of-order core);
+# * the logistic runs as two passes, range reduction, then polynomial and divide, with the
+#   output weight folded into the divide (``v / (1 + e)``), so ``y`` is a plain sum;
+# * the constants come in as a tuple argument: as literals, numba's large code model
+#   reloads each one (``movabs`` + broadcast) in every loop iteration.
+#
+# ``exp(-s) = 2^k p(r)`` with ``k = rint(-s / ln 2)``, ``r = -s - k ln 2`` (Cody-Waite) and
+# ``p`` the degree-10 minimax (Remez) polynomial of ``exp`` on [-ln2/2, ln2/2] (relative
+# error 2.1e-16; two terms shorter than the Taylor polynomial of ``_exp_reduced``, which the
+# trainer keeps). ``-r`` is what is computed, so the odd coefficients are stored negated.
+# ``s`` is clamped to +-708 with min/max, which pass NaN through. Logistic relative error
+# (measured): 6e-16 for |s| < 5, 2e-15 for |s| < 40, 2.4e-14 at |s| ~ 700, as
+# :func:`_logistic`. Every sample goes through the same code wherever the block
+# boundaries fall (one call site per pass), so block-by-block streaming is bit-exact.
+
 #: Samples per block of the closed-loop kernel's exogenous pre-pass.
 _CL_BLOCK = 64
 
+#: ``c_0 .. c_10`` of the minimax polynomial ``p(r) = sum_k c_k r^k``.
+_EXP_MINIMAX = (1.0, 1.0000000000000064, 0.49999999999997286, 0.16666666666557742,
+                0.04166666666842604, 0.00833333338466586, 0.0013888888499132617,
+                0.00019841171384145565, 2.4801917693499152e-05, 2.763976828264541e-06,
+                2.748844159545267e-07)
 
-@njit
-def _closed_loop_kernel(WT, V, us, x, n_inputs, d, l_out, y_out):
-    """Closed-loop run over ``us`` (scaled, (T, n_inputs)); ``x`` is updated in place.
+#: Run-time constants of the closed loop: -1/ln2, ln2 (hi, lo), 2^52 shifter, clamp, and
+#: the polynomial in the negated argument.
+_CL_CONSTS = ((-_LOG2E, _LN2_HI, _LN2_LO, _SHIFT, 708.0, -708.0),
+              tuple(c if k % 2 == 0 else -c for k, c in enumerate(_EXP_MINIMAX)))
 
-    Block by block (``_CL_BLOCK`` samples): first the part of ``W x`` that does not depend
-    on the fed-back outputs (bias and input taps) for every sample of the block, then the
-    sequential loop, which adds only the ``l`` feedback columns (``y(t-1)`` last, so it
-    alone is on the critical path). Every sample goes through the same operations
-    wherever the block boundaries fall, so block-by-block streaming is bit-exact.
+
+@njit_inline
+def _cl_reduce(s, C):
+    """Range reduction of ``exp(-s)``: ``k`` and ``-r`` (see the section comment)."""
+    s = max(min(s, C[4]), C[5])
+    kf = np.rint(s * C[0])
+    return kf, (s + kf * C[1]) + kf * C[2]
+
+
+@njit_inline
+def _cl_weighted_logistic(kf, rn, v, C, P):
+    """``v / (1 + exp(-s))`` from :func:`_cl_reduce`'s ``k`` and ``-r`` (Estrin form)."""
+    r2 = rn * rn
+    r4 = r2 * r2
+    a = (P[0] + rn * P[1]) + r2 * (P[2] + rn * P[3])
+    b = (P[4] + rn * P[5]) + r2 * (P[6] + rn * P[7])
+    c = (P[8] + rn * P[9]) + r2 * P[10]
+    p = (a + r4 * b) + (r4 * r4) * c
+    return v / (1.0 + p * _bits_to_f64((_f64_to_bits(kf + C[3]) + 1023) << 52))
+
+
+@njit_inline
+def _cl_exogenous_row(WT, H, off, n_inputs, d, e):
+    """``e = WT[:fb].T @ [1, taps]`` for the sample whose ``u(t)`` is ``H[:, off]``."""
+    m = WT.shape[1]
+    for j in range(m):
+        acc = WT[0, j]
+        for c in range(n_inputs):
+            for k in range(d + 1):
+                acc += WT[1 + c * (d + 1) + k, j] * H[c, off - k]
+        e[j] = acc
+
+
+@njit_inline
+def _cl_step(WT, V, e, yd, y1, fb, l_out, s, g, consts):
+    """One closed-loop output from the exogenous row ``e`` and the delay line ``yd``.
+
+    The older feedback taps come first, ``y(t-1) = y1`` enters last (the critical path).
+    ``s``, ``g`` are scratch of shape (m,); between the logistic passes they hold ``-r``
+    and ``k``.
     """
-    n, m = WT.shape
+    m = WT.shape[1]
+    C, P = consts
+    for j in range(m):
+        acc = e[j]
+        for k in range(1, l_out):
+            acc += WT[fb + k, j] * yd[k]
+        s[j] = acc
+    for j in range(m):
+        kf, rn = _cl_reduce(s[j] + WT[fb, j] * y1, C)
+        s[j] = rn
+        g[j] = kf
+    for j in range(m):
+        g[j] = _cl_weighted_logistic(g[j], s[j], V[j + 1], C, P)
+    y = V[0]
+    for j in range(m):
+        y += g[j]
+    return y
+
+
+@functools.lru_cache(maxsize=None)
+def _closed_loop_kernel(n_inputs: int, d: int, l_out: int):
+    """The closed-loop kernel compiled for one regressor layout (on-disk cache per layout).
+
+    ``kernel(WT, V, us, x, y_out, consts)`` runs over ``us`` (scaled, (T, n_inputs)) from
+    the delay lines ``x`` (updated in place), with the weights of :func:`_padded_weights`
+    and ``consts = _CL_CONSTS``. The tap counts are closure variables, i.e. constants.
+    """
+    n_inputs, d, l_out = int(n_inputs), int(d), int(l_out)
     fb = 1 + n_inputs * (d + 1)
-    T = us.shape[0]
-    E = np.empty((_CL_BLOCK, m))
-    s = np.empty(m)
-    h = np.empty(m)
-    for t0 in range(0, T, _CL_BLOCK):
-        nb = min(_CL_BLOCK, T - t0)
-        for i in range(nb):
-            _push_inputs(x, us[t0 + i], n_inputs, d)
-            e = E[i]
-            for j in range(m):
-                e[j] = WT[0, j]
-            _matvec_add(WT, x, 1, fb, e)
-        for i in range(nb):
-            for j in range(m):
-                s[j] = E[i, j]
-            _matvec_add(WT, x, fb + 1, n, s)
-            y1 = x[fb]
-            for j in range(m):
-                h[j] = _logistic(s[j] + WT[fb, j] * y1)
-            y = V[0]
-            for j in range(m):
-                y += V[j + 1] * h[j]
-            y_out[t0 + i] = y
-            _push_output(x, y, fb, l_out)
+    B = _CL_BLOCK
+    h0 = d + 1                          # H[:, h0 + i] = u(block start + i)
+
+    @njit
+    def kernel(WT, V, us, x, y_out, consts):
+        m = WT.shape[1]
+        T = us.shape[0]
+        H = np.empty((n_inputs, h0 + B))        # d + 1 past inputs, then one block
+        E = np.empty((2, B, m))                 # exogenous rows: block b and block b - 1
+        s = np.empty(m)
+        g = np.empty(m)
+        yd = np.empty(l_out)
+        for k in range(l_out):
+            yd[k] = x[fb + k]
+        for c in range(n_inputs):
+            for k in range(d + 1):
+                H[c, d - k] = x[1 + c * (d + 1) + k]
+        y1 = yd[0]
+        n_blocks = -(-T // B)
+        # pass b: exogenous rows of block b, interleaved with the steps of block b - 1
+        for b in range(n_blocks + 1):
+            n_pre = min(B, T - b * B) if b < n_blocks else 0
+            n_seq = min(B, T - (b - 1) * B) if b > 0 else 0
+            for c in range(n_inputs):
+                for i in range(n_pre):
+                    H[c, h0 + i] = us[b * B + i, c]
+            E_pre = E[b % 2]
+            E_seq = E[(b + 1) % 2]
+            for i in range(max(n_pre, n_seq)):
+                if i < n_seq:
+                    y = _cl_step(WT, V, E_seq[i], yd, y1, fb, l_out, s, g, consts)
+                    y_out[(b - 1) * B + i] = y
+                    for k in range(l_out - 1, 0, -1):
+                        yd[k] = yd[k - 1]
+                    yd[0] = y
+                    y1 = y
+                if i < n_pre:
+                    _cl_exogenous_row(WT, H, h0 + i, n_inputs, d, E_pre[i])
+            for c in range(n_inputs):
+                for k in range(h0):
+                    H[c, k] = H[c, k + n_pre]
+        for k in range(l_out):
+            x[fb + k] = yd[k]
+        for c in range(n_inputs):
+            for k in range(d + 1):
+                x[1 + c * (d + 1) + k] = H[c, d - k]
+
+    return kernel
 
 
 def _padded_weights(W, V):
@@ -515,8 +633,8 @@ def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
          else initial_state(config).regressor)
     y = np.empty(us.shape[0])
     WT, Vp = _padded_weights(W, V)
-    _closed_loop_kernel(WT, Vp, us, x, config.n_inputs, config.input_delay,
-                        config.output_delay, y)
+    kernel = _closed_loop_kernel(config.n_inputs, config.input_delay, config.output_delay)
+    kernel(WT, Vp, us, x, y, _CL_CONSTS)
     return y, x
 
 

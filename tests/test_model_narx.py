@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from crankpress.model.io import ModelFileError, load_model, save_model
-from crankpress.model.narx import (NarxConfig, NarxModel, Scaling, init_model, initial_state,
-                                   predict_closed_loop, predict_stream)
+from crankpress.model.narx import (_CL_BLOCK, NarxConfig, NarxModel, Scaling, init_model,
+                                   initial_state, init_weights, predict_closed_loop,
+                                   predict_scaled, predict_stream)
 
 
 def reference_closed_loop(W, V, us, d, l_out):
@@ -57,6 +58,58 @@ def test_block_by_block_equals_whole_record_bit_for_bit():
         state, p = predict_stream(model, state, flat[a:b])
         parts.append(p)
     assert np.array_equal(np.concatenate(parts), whole)
+
+
+def _random_network(n_inputs, d, l_out, m, seed):
+    names = tuple(f"u{i}" for i in range(n_inputs))
+    cfg = NarxConfig(n_inputs=n_inputs, input_delay=d, output_delay=l_out, n_hidden=m,
+                     input_names=names)
+    W, V = init_weights(cfg, seed, w_range=3.0, v_range=1.0)
+    return cfg, W, V
+
+
+@pytest.mark.parametrize("n_inputs,d,l_out,m,seed", [
+    (2, 6, 6, 24, 0), (1, 0, 1, 1, 1), (3, 2, 5, 13, 2), (1, 9, 2, 8, 3), (2, 4, 9, 30, 4)])
+def test_scaled_closed_loop_matches_numpy_reference_on_random_networks(n_inputs, d, l_out, m,
+                                                                      seed):
+    """Random layouts (neurons not a multiple of 8, no input delay, one feedback tap) and
+    large weights (saturated logistics), over several kernel blocks."""
+    cfg, W, V = _random_network(n_inputs, d, l_out, m, seed)
+    us = np.random.default_rng(seed + 10).standard_normal((3 * _CL_BLOCK + 17, n_inputs)) * 3.0
+    y, _ = predict_scaled(W, V, cfg, us)
+    ref = reference_closed_loop(W, V, us, d, l_out)
+    np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_nan_input_propagates_like_the_reference():
+    cfg, W, V = _random_network(2, 6, 6, 24, 5)
+    us = np.random.default_rng(5).standard_normal((300, 2))
+    us[150, 1] = np.nan
+    y, x = predict_scaled(W, V, cfg, us)
+    ref = reference_closed_loop(W, V, us, 6, 6)
+    assert np.array_equal(np.isnan(y), np.isnan(ref)) and np.isnan(y[150:]).all()
+    np.testing.assert_allclose(y[:150], ref[:150], rtol=1e-12, atol=1e-12)
+    assert np.isnan(x[cfg.feedback_index:]).all()
+
+
+@pytest.mark.parametrize("block", [1, 5, _CL_BLOCK - 1, _CL_BLOCK + 1, "random"])
+def test_stream_bit_exact_for_any_split(block):
+    """Blocks of one sample, sizes that do not divide the kernel's block, random cuts."""
+    cfg, W, V = _random_network(2, 6, 6, 24, 6)
+    model = NarxModel(cfg, Scaling(np.zeros(2), np.ones(2), 0.0, 1.0), W, V)
+    u = np.random.default_rng(6).standard_normal((5 * _CL_BLOCK + 3, 2))
+    whole = predict_closed_loop(model, u)
+    if block == "random":
+        cuts = np.unique(np.random.default_rng(7).integers(0, u.shape[0], 12))
+    else:
+        cuts = np.arange(block, u.shape[0], block)
+    state, parts = initial_state(model), []
+    for part in np.split(u, cuts):
+        state, p = predict_stream(model, state, part)
+        parts.append(p)
+    assert np.array_equal(np.concatenate(parts), whole)
+    _, x_whole = predict_scaled(W, V, cfg, u)
+    assert np.array_equal(state.regressor, x_whole)
 
 
 def test_stream_does_not_mutate_state():
