@@ -26,15 +26,15 @@ __all__ = ["train_teacher_forced", "PhysicalInverse", "AverageCycle"]
 
 
 def train_teacher_forced(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
-                         narx_config=None, *, progress=None) -> TrainResult:
+                         narx_config=None, *, scaling=None, progress=None) -> TrainResult:
     """Series-parallel training of the NARX network; the model is used closed loop.
 
     Same trainer, rates, epochs, time averaging and closed-loop best-epoch selection as
     RAGD, but the fed-back outputs during training are the measured target, so the
-    gradient is the plain back-propagation one.
+    gradient is the plain back-propagation one. ``scaling``: as in :func:`train_narx`.
     """
     return train_narx(u_train, d_train, u_val, d_val, narx_config, config,
-                      teacher_forced=True, progress=progress)
+                      teacher_forced=True, scaling=scaling, progress=progress)
 
 
 @dataclass

@@ -8,7 +8,8 @@ calibrates the encoder by a coast-down, processes every test point, trains and s
   tested at 1000/10 (unseen cycles of the training recording), 1000/20 and 1500/10 (all
   cycles of recordings never seen in training);
 * a multi-condition model (velocity + acceleration) trained on a grid of speeds and
-  loads and tested at unseen points between them;
+  loads and tested at unseen points between them, for several weight seeds; its velocity
+  input is scaled by the mean speed (per unit) instead of its standard deviation;
 * the seed-to-seed spread (simulator seed and weight seed together) of the key rows.
 
 Every row shows RAGD beside the three baselines (teacher forced, physical inverse,
@@ -35,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from .evaluate import cycle_metrics, summarise
-from .workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, train_bundle
+from .workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
-           "concat_cycle_sets"]
+           "concat_cycle_sets", "grid_scaling"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,8 @@ class StudySettings:
     grid_test_points: tuple = ((1500.0, 15.0), (1500.0, 10.0))
     grid_train_per_point: int = 30    # cycles per grid point in the multi-condition training set
     grid_val_per_point: int = 10
+    grid_seeds: tuple = (0, 1, 2)     # weight seeds of the multi-condition model (recordings: simulator seed 0)
+    grid_velocity_scale: str = "mean"  # "mean": (omega - mean) / mean (per unit); "std": unit std like the others
     jobs: int = 2                     # worker processes (each single-threaded)
     quick: bool = False
 
@@ -73,7 +76,7 @@ class StudySettings:
     def quick_settings(cls, **kw) -> "StudySettings":
         """Tiny settings for a smoke test (seconds, numbers meaningless)."""
         base = dict(cycles=40, epochs=3, train_cycles=10, block_cycles=5, val_cycles=5, test_from=15,
-                    grid_train_per_point=5, grid_val_per_point=3, hidden=4, quick=True)
+                    grid_train_per_point=5, grid_val_per_point=3, grid_seeds=(0, 1), hidden=4, quick=True)
         base.update(kw)
         return cls(**base)
 
@@ -181,6 +184,8 @@ KEY_ROWS = ("va", "synth24", "va_paper")
 #: Rows trained by the paper's protocol: the first block_cycles cycles presented every epoch.
 PAPER_PROTOCOL = ("va_paper",)
 MULTI = ("multi", "multi-condition, velocity + acceleration", ("alpha", "omega"))
+#: Simulator seed of every recording of the multi-condition model (its jobs' seeds are weight seeds).
+GRID_DATA_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -194,7 +199,7 @@ class Job:
 
 def plan(s: StudySettings) -> list:
     """Training runs of the study, longest first (they are spread over workers)."""
-    jobs = [Job("multi", s.seeds[0], tuple(s.grid_test_points) + tuple(s.grid_points))]
+    jobs = [Job("multi", seed, tuple(s.grid_test_points) + tuple(s.grid_points)) for seed in s.grid_seeds]
     for key in ("va", "synth24", "alpha", "omega", "synth8", "va_paper"):
         jobs.append(Job(key, s.seeds[0], tuple(s.test_points)))
     for seed in s.seeds[1:]:
@@ -215,6 +220,30 @@ def _configs(s: StudySettings, inputs, hidden, seed, theta0):
                       mu_v=s.mu, mu_w=s.mu, alpha_v=s.alpha_rate, alpha_w=s.alpha_rate, seed=seed,
                       theta0_deg=theta0)
     return narx, ragd
+
+
+def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
+    """Scaling of the multi-condition model: zero mean / unit std, except the velocity.
+
+    Pooled over a grid of speeds, the velocity's standard deviation is the spread of the
+    operating speeds itself (1000 and 2000 rpm: 52 rad/s, against a ripple of 1-4 rad/s),
+    so unit-std scaling puts the trained speeds at -1 and +1 on each of its delay taps
+    and the hidden units switch between them just where the unseen speeds lie. ``"mean"``
+    scales it by the mean speed instead, ``(omega - mean) / mean`` (per unit: +-1/3 for
+    1000 and 2000 rpm), which keeps the speed dependence in the near-linear range of the
+    logistic; ``"std"`` is the plain :meth:`Scaling.fit`.
+    """
+    from .narx import Scaling
+
+    sc = Scaling.fit(u_train, d_train)
+    if how == "std" or "omega" not in inputs:
+        return sc
+    if how != "mean":
+        raise ValueError(f"grid_velocity_scale must be 'mean' or 'std', got {how!r}")
+    col = list(inputs).index("omega")
+    scale = np.array(sc.input_scale, dtype=np.float64)
+    scale[col] = abs(float(sc.input_offset[col])) or scale[col]
+    return replace(sc, input_scale=scale)
 
 
 def _physical_on_alpha(cs_train, split, cs_test, index):
@@ -259,7 +288,7 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         sets, train, val, offset = [], [], [], 0
         per, nv, blk = s.grid_train_per_point, s.grid_val_per_point, s.block_cycles
         for rpm, nm in s.grid_points:
-            c = cycles_at(rpm, nm, job.seed)
+            c = cycles_at(rpm, nm, GRID_DATA_SEED)
             if per + nv >= len(c):
                 raise ValueError(f"{len(c)} cycles at {rpm:g}/{nm:g} cannot hold {per}+{nv} training/validation cycles")
             sets.append(c)
@@ -271,6 +300,8 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         cs = concat_cycle_sets(sets)
         split = Split(np.concatenate(order), np.concatenate(val), np.zeros(0, dtype=int))
         home = None
+        scaling = grid_scaling(input_arrays(cs, inputs)[split.train], cs.merged_bar[split.train], inputs,
+                               s.grid_velocity_scale)
     else:
         _, inputs, hidden = ROWS[job.key]
         if job.key in PAPER_PROTOCOL:
@@ -282,21 +313,22 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         split = Split(np.arange(s.train_cycles), np.arange(s.train_cycles, s.train_cycles + s.val_cycles),
                       np.arange(s.test_from, len(cs)))
         home = tuple(s.train_point)
+        scaling = None
     narx, ragd = _configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
-    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True)
+    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling)
     t_train = time.perf_counter() - t0
     results = []
     for rpm, nm in job.tests:
         at_home = home is not None and (float(rpm), float(nm)) == home
         if job.key == "multi" and (rpm, nm) in [tuple(p) for p in s.grid_points]:
             # a trained grid point: score only its cycles after the training and validation ones
-            ct = cycles_at(rpm, nm, job.seed)
+            ct = cycles_at(rpm, nm, GRID_DATA_SEED)
             index = np.arange(s.grid_train_per_point + s.grid_val_per_point, len(ct))
             scope = "unseen cycles of a trained point"
         elif at_home:
             ct, index, scope = cs, split.test, "unseen cycles of the training recording"
         else:
-            ct = cycles_at(rpm, nm, 0 if job.key != "multi" else job.seed)
+            ct = cycles_at(rpm, nm, 0 if job.key != "multi" else GRID_DATA_SEED)
             index, scope = np.arange(len(ct)), "all cycles (recording not trained on)"
         summ, _ = evaluate(bundle, ct, index)
         if "physical inverse" not in summ:
@@ -312,6 +344,7 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
             "stability": _stability(bundle.curves, bundle),
             "physical_inverse": None if bundle.physical is None else
             {"inertia_kg_m2": bundle.physical.inertia_kg_m2, "eps_fraction": bundle.physical.eps_fraction},
+            "scaling": bundle.ragd.scaling.to_dict(),
             "train_s": t_train, "total_s": time.perf_counter() - t0, "results": results}
 
 
@@ -408,6 +441,16 @@ def _fmt(v, f):
     return "-" if not np.isfinite(v) else f.format(v)
 
 
+def _grid_seeds(s):
+    """Weight seeds of the multi-condition model (older results: the first seed)."""
+    return list(s.get("grid_seeds") or s["seeds"][:1])
+
+
+def _seed_shown(s, key):
+    """The seed whose run fills the summary and full tables."""
+    return _grid_seeds(s)[0] if key == "multi" else s["seeds"][0]
+
+
 def _label(key):
     return MULTI[1] if key == "multi" else ROWS[key][0]
 
@@ -460,15 +503,19 @@ def acceptance(study) -> list:
                      f"counted: RAGD {bias[0]:+.2f} % / {bias[1]:+.2f} deg, average cycle {bias[2]:+.2f} % / "
                      f"{bias[3]:+.2f} deg)",
                      p <= 5 and t <= 2 and c >= 0.8 and better))
-    jr = _find(study, "multi", seeds[0])
-    if jr is not None:
+    runs = [(sd, _find(study, "multi", sd)) for sd in _grid_seeds(s)]
+    runs = [(sd, jr) for sd, jr in runs if jr is not None]
+    if runs:
         lo = min(p[0] for p in s["grid_points"])
         hi = max(p[0] for p in s["grid_points"])
         for rpm, nm in s["grid_test_points"]:
             if lo < rpm < hi:
-                sm = _result_at(jr, rpm, nm)["summaries"]["RAGD"]
-                p = _val(sm, "pmax_err_pct", "mean_abs")
-                rows.append((f"multi-condition model at unseen {rpm:g} rpm {nm:g} Nm: <= 8 %", f"{p:.2f} %", p <= 8))
+                sms = [_result_at(jr, rpm, nm)["summaries"]["RAGD"] for _, jr in runs]
+                ps = [_val(sm, "pmax_err_pct", "mean_abs") for sm in sms]
+                txt = ", ".join(f"seed {sd}: {p:.2f} % (bias {_val(sm, 'pmax_err_pct', 'mean'):+.2f})"
+                                for (sd, _), p, sm in zip(runs, ps, sms))
+                rows.append((f"multi-condition model at unseen {rpm:g} rpm {nm:g} Nm: <= 8 % "
+                             f"(every weight seed, {len(runs)})", txt, all(p <= 8 for p in ps)))
     st = [r["stability"] for r in study["results"]]
     ok = all(x["all_finite"] for x in st) and all(x["epochs_run"] == s["epochs"] for x in st)
     rows.append((f"RAGD finite and bounded for {s['epochs']} epochs in every configuration ({len(st)} runs)",
@@ -493,6 +540,33 @@ def _spread_rows(study):
                              f"{f.format(v.mean())} ({f.format(v.min())} .. {f.format(v.max())})")
             lines.append(f"| {_label(key)} (seeds {','.join(map(str, have))}) | {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _multi_seed_section(study) -> str:
+    """The multi-condition model for every weight seed: RAGD at each of its test points."""
+    s = study["settings"]
+    runs = [(sd, _find(study, "multi", sd)) for sd in _grid_seeds(s)]
+    runs = [(sd, jr) for sd, jr in runs if jr is not None]
+    if not runs:
+        return ""
+    pts = [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
+    L = [f"## Multi-condition model over weight seeds ({', '.join(str(sd) for sd, _ in runs)})\n",
+         f"The same recordings (simulator seed {GRID_DATA_SEED}) and protocol; only the weight-initialisation "
+         "seed differs. Each cell: RAGD mean |Pmax err| % (Pmax bias %) / mean |theta err| deg; the first "
+         f"{len(s['grid_test_points'])} columns are the unseen operating points, the others unseen cycles of "
+         "the trained points.\n",
+         "| weight seed | best epoch | " + " | ".join(f"{rpm:g}/{nm:g}" for rpm, nm in pts) + " |",
+         "|---|---|" + "---|" * len(pts)]
+    for sd, jr in runs:
+        cells = []
+        for rpm, nm in pts:
+            sm = _result_at(jr, rpm, nm)["summaries"]["RAGD"]
+            cells.append(f"{_fmt(_val(sm, 'pmax_err_pct', 'mean_abs'), '{:.2f}')} "
+                         f"({_fmt(_val(sm, 'pmax_err_pct', 'mean'), '{:+.2f}')}) / "
+                         f"{_fmt(_val(sm, 'theta_err_deg', 'mean_abs'), '{:.2f}')}")
+        L.append(f"| {sd} | {jr['best_epoch']} | " + " | ".join(cells) + " |")
+    L.append("")
+    return "\n".join(L) + "\n"
 
 
 def write_report(study) -> str:
@@ -524,7 +598,7 @@ def write_report(study) -> str:
     L.append("|---|---|---|---|---|---|---|---|")
     order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
     for key in order:
-        jr = _find(study, key, seeds[0])
+        jr = _find(study, key, _seed_shown(s, key))
         if jr is None:
             continue
         trained = (f"{s['train_point'][0]:g}/{s['train_point'][1]:g}" if key != "multi"
@@ -541,7 +615,7 @@ def write_report(study) -> str:
 
     L.append(f"## Full tables (seed {seeds[0]})\n")
     for key in order:
-        jr = _find(study, key, seeds[0])
+        jr = _find(study, key, _seed_shown(s, key))
         if jr is None:
             continue
         L.append(f"### {_label(key)}\n")
@@ -583,6 +657,7 @@ def write_report(study) -> str:
                      f"{_val(av, 'pmax_err_pct', 'mean_abs'):.2f} |")
     L.append("")
 
+    L.append(_multi_seed_section(study))
     L.append("## The paper's figures (method.md section 9), for comparison\n")
     L.append(PAPER_TABLE)
 
@@ -612,7 +687,11 @@ def write_report(study) -> str:
              f"cycles 0..{s['grid_train_per_point'] - 1} of each (blocks of {s['block_cycles']}, interleaved "
              f"point by point and presented in turn), validation on the next {s['grid_val_per_point']} of each point "
              f"(together); tested on all cycles at {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_test_points'])} "
-             f"and on cycles {s['grid_train_per_point'] + s['grid_val_per_point']}..end of the trained points.")
+             f"and on cycles {s['grid_train_per_point'] + s['grid_val_per_point']}..end of the trained points. "
+             + ("Velocity input scaled by the mean speed of the training cycles, (omega - mean) / mean, the other "
+                "input and the target by their standard deviation. " if s.get("grid_velocity_scale", "std") == "mean"
+                else "Every input scaled to zero mean, unit std. ")
+             + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, all on simulator seed {GRID_DATA_SEED}'s recordings.")
     runs = ", ".join("{}/{} {:.0f} s".format(r["job"]["key"], r["job"]["seed"], r["total_s"]) for r in study["results"])
     L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
              f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "

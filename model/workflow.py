@@ -20,7 +20,7 @@ import numpy as np
 from .baselines import AverageCycle, PhysicalInverse, train_teacher_forced
 from .evaluate import cycle_metrics, summarise
 from .io import load_model, save_model
-from .narx import NarxConfig, predict_closed_loop
+from .narx import NarxConfig, Scaling, predict_closed_loop
 from .ragd import RagdConfig, train_ragd
 
 #: Input name (CLI) -> (CycleSet attribute or method, name with unit stored in the model).
@@ -82,8 +82,13 @@ class Bundle:
 
 
 def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, narx: NarxConfig | None = None,
-                 ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None) -> Bundle:
-    """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet."""
+                 ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None,
+                 scaling: Scaling | None = None) -> Bundle:
+    """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
+
+    ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
+    input and of the target over the training cycles); the same for RAGD and teacher forced.
+    """
     split = split or Split.sequential(len(cs))
     u = input_arrays(cs, inputs)
     d = cs.merged_bar
@@ -92,8 +97,8 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
     names = tuple(INPUTS[n][1] for n in inputs)
     narx = narx or NarxConfig(n_inputs=len(inputs), input_names=names)
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
-    res = train_ragd(utr, dtr, uval, dval, cfg, narx, progress=(lambda e, t, v: progress("RAGD", e, t, v))
-                     if progress else None)
+    res = train_ragd(utr, dtr, uval, dval, cfg, narx, scaling=scaling,
+                     progress=(lambda e, t, v: progress("RAGD", e, t, v)) if progress else None)
     prov = dict(provenance or {})
     prov.update({"inputs": list(inputs), "train_cycles": [int(c) for c in cs.cycles[split.train]],
                  "val_cycles": [int(c) for c in cs.cycles[split.val]],
@@ -101,7 +106,7 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
     curves = {"RAGD": {k: v.tolist() for k, v in res.curves.items()}, "ragd_best_epoch": res.best_epoch}
     tf = phys = None
     if baselines:
-        tf_res = train_teacher_forced(utr, dtr, uval, dval, cfg, narx,
+        tf_res = train_teacher_forced(utr, dtr, uval, dval, cfg, narx, scaling=scaling,
                                       progress=(lambda e, t, v: progress("teacher forced", e, t, v))
                                       if progress else None)
         tf = tf_res.model
