@@ -339,18 +339,24 @@ def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=
 
 
 @numba.njit(cache=True)
-def _peg_windows(values, r0, n, i_abs, step, xp, fp, kidx, nkn, out, bad):
-    """:func:`_peg_into` over many windows of one channel: window ``w`` starts at row
-    ``r0[w]`` (skipped, ``bad[w] = -2``, if negative) and angle index ``i_abs[w]``, is
-    pegged with knots ``xp/fp[kidx[w]:kidx[w] + nkn]`` into ``out[w]``; ``bad[w]`` gets
-    :func:`_peg_into`'s result."""
+def _peg_windows(values, a_deg, step, shift, buf_first, buf_end, store_first, n, xp, fp, kidx, nkn,
+                 out, bad, ia_out):
+    """:func:`_peg_into` over many windows of one channel. Window ``w`` starts at the
+    convention angle ``a_deg[w]``, i.e. at grid index ``ia = round(a_deg[w] / step) - shift``
+    of the trigger frame (``ia_out[w]``); it is skipped (``bad[w] = -2``) unless rows
+    ``ia .. ia + n - 1`` lie in ``[buf_first, buf_end)``, else pegged with the knots
+    ``xp/fp[kidx[w]:kidx[w] + nkn]`` into ``out[w]`` and ``bad[w]`` gets :func:`_peg_into`'s
+    result."""
     index_f = np.arange(n) * 1.0
-    for w in range(r0.shape[0]):
-        if r0[w] < 0:
+    for w in range(a_deg.shape[0]):
+        ia = int(np.rint(a_deg[w] / step)) - shift  # rint: half to even, as Python's round
+        ia_out[w] = ia
+        if ia < buf_first or ia + n > buf_end:
             bad[w] = -2
             continue
         k = kidx[w]
-        bad[w] = _peg_into(values, r0[w], n, i_abs[w], step, xp[k:k + nkn], fp[k:k + nkn], out[w], index_f)
+        bad[w] = _peg_into(values, ia - store_first, n, ia + shift, step, xp[k:k + nkn], fp[k:k + nkn],
+                           out[w], index_f)
 
 
 def peg_reference(values, r0, n, i_abs, step, xp, fp, theta_sub=0.0):
@@ -406,15 +412,18 @@ def _bdc_deg(state: CyclesState, c: int, k: int) -> float:
 
 
 @numba.njit(cache=True)
-def _knot_means(man, cyl, r0, r1, out):
-    """``out[i] = mean(man[r0:r1]) - mean(cyl[r0:r1])`` per window (:func:`_column_mean`
-    arithmetic); NaN if a window is out of range (``r0 < 0``) or holds a NaN."""
-    for i in range(r0.shape[0]):
-        if r0[i] < 0:
+def _knot_means(man, cyl, b_deg, half_deg, step, buf_first, buf_end, store_first, out):
+    """``out[i] = mean(man) - mean(cyl)`` over the grid points within ``half_deg`` of the
+    trigger-frame angle ``b_deg[i]`` (:func:`_column_mean` arithmetic); NaN if the window is
+    not inside ``[buf_first, buf_end)`` or holds a NaN."""
+    for i in range(b_deg.shape[0]):
+        ia = int(np.rint((b_deg[i] - half_deg) / step))
+        ib = int(np.rint((b_deg[i] + half_deg) / step)) + 1
+        if ia < buf_first or ib > buf_end:  # both means over the same window
             out[i] = np.nan
             continue
-        mm = _column_mean(man, r0[i], r1[i])
-        mc = _column_mean(cyl, r0[i], r1[i])
+        mm = _column_mean(man, ia - store_first, ib - store_first)
+        mc = _column_mean(cyl, ia - store_first, ib - store_first)
         out[i] = mm - mc
 
 
@@ -427,16 +436,11 @@ def _knot(state: CyclesState, knots: dict, c: int, k: int):
 
 def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
     """Compute the knots (c, k) for ``ks`` (one kernel call) and cache them in ``knots``."""
-    w = state.config.peg_half_width_deg
     buf = state.fine
-    s = buf.step_deg
     b = np.array([_bdc_deg(state, c, k) for k in ks]) - state.phase_deg  # trigger frame
-    ia = np.rint((b - w) / s).astype(np.int64)
-    ib = np.rint((b + w) / s).astype(np.int64) + 1
-    inside = (ia >= buf.first) & (ib <= buf.first + buf.length)  # both means over the same window
-    r0 = np.where(inside, ia - buf.store_first, -1)
     vals = np.empty(len(ks))
-    _knot_means(buf.store[state.n_cylinders], buf.store[c], r0, ib - buf.store_first, vals)
+    _knot_means(buf.store[state.n_cylinders], buf.store[c], b, state.config.peg_half_width_deg, buf.step_deg,
+                buf.first, buf.first + buf.length, buf.store_first, vals)
     for k, bk, v in zip(ks, b.tolist(), vals.tolist()):
         knots[(c, k)] = (v if v == v else
                          f"intake BDC of cylinder {c + 1} at {bk + state.phase_deg:.1f} deg is not covered")
@@ -467,19 +471,19 @@ def _peg_batch(state: CyclesState, buf: _Buf, c: int, a_deg: list, n_rows: int, 
     """Pegged windows of cylinder ``c`` on ``buf``: window ``w`` covers the convention
     angles ``a_deg[w]`` and ``n_rows - 1`` steps on, with knots ``xp/fp[kidx[w]:][:nkn]``.
 
-    Returns (p (n_win, n_rows) or ``out``, start row of each window in ``buf.store`` (-1
-    when outside the buffer), its trigger-frame grid index, the kernel's ``bad`` codes:
-    -2 outside, -1 complete, j >= 0 the first hole).
+    ``a_deg`` is a float64 array, ``kidx`` an int64 array. Returns p (n_win, n_rows) or
+    ``out``, and as lists each window's trigger-frame grid index and the kernel's ``bad``
+    code (-2 outside, -1 complete, j >= 0 the first hole).
     """
     s = buf.step_deg
     shift = int(round(state.phase_deg / s))
-    ia = np.rint(np.asarray(a_deg) / s).astype(np.int64) - shift  # (rint = round: half to even)
-    inside = (ia >= buf.first) & (ia + n_rows <= buf.first + buf.length)
-    r0 = np.where(inside, ia - buf.store_first, -1)
-    p = np.empty((ia.shape[0], n_rows)) if out is None else out
-    bad = np.empty(ia.shape[0], np.int64)
-    _peg_windows(buf.store[c], r0, n_rows, ia + shift, s, xp, fp, np.asarray(kidx, dtype=np.int64), nkn, p, bad)
-    return p, r0, ia, bad
+    nw = a_deg.shape[0]
+    p = np.empty((nw, n_rows)) if out is None else out
+    bad = np.empty(nw, np.int64)
+    ia = np.empty(nw, np.int64)
+    _peg_windows(buf.store[c], a_deg, s, shift, buf.first, buf.first + buf.length, buf.store_first, n_rows,
+                 xp, fp, kidx, nkn, p, bad, ia)
+    return p, ia.tolist(), bad.tolist()
 
 
 def _window_reason(c: int, a_deg: float, b_deg: float, bad: int, ia: int, shift: int, step: float,
@@ -517,29 +521,28 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
     kidx = np.arange(len(ks))  # window k: knots k-1, k, k+1 (-900, -180, +540 deg)
     a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + (tdc_c - 360.0)
     nf, ng = int(round(CYCLE_DEG / fine.step_deg)) + 1, int(round(CYCLE_DEG / grid.step_deg)) + 1
-    pf, rf, iaf, badf = _peg_batch(state, fine, c, a, nf, xp, fp, kidx, 3)
-    pg, rg, iag, badg = _peg_batch(state, grid, c, a, ng, xp, fp, kidx, 3)
-    knot_ok = np.isfinite(fp)
-    ok = ((badf == -1) & (badg == -1) & knot_ok[:-2] & knot_ok[1:-1] & knot_ok[2:]).tolist()
+    pf, iaf, badf = _peg_batch(state, fine, c, a, nf, xp, fp, kidx, 3)
+    pg, iag, badg = _peg_batch(state, grid, c, a, ng, xp, fp, kidx, 3)
+    fpl, al = fp.tolist(), a.tolist()
     th_f, th_g = _local_grid(fine.step_deg, nf), _local_grid(grid.step_deg, ng)
-    i_tdc = (nf - 1) // 2
-    t_tdc = fine.store_t[np.where(rf >= 0, rf + i_tdc, 0)].tolist()
+    i_tdc = (nf - 1) // 2 - fine.store_first
     res, runs, run0 = [], [], None
     for w, k in enumerate(ks):
-        if ok[w]:
+        f0, f1, f2 = fpl[w:w + 3]
+        if badf[w] == -1 and badg[w] == -1 and f0 == f0 and f1 == f1 and f2 == f2:  # (NaN: knot missing)
             if run0 is None:
                 run0 = w
-            res.append(CylinderCycle(k, c + 1, float(a[w]) + 360.0, t_tdc[w], th_f, pf[w], th_g, pg[w],
-                                     fp[w:w + 3].copy()))
+            res.append(CylinderCycle(k, c + 1, al[w] + 360.0, float(fine.store_t[iaf[w] + i_tdc]), th_f, pf[w],
+                                     th_g, pg[w], fp[w:w + 3].copy()))
             continue
         if run0 is not None:
             runs.append((run0, pf[run0:w]))
             run0 = None
-        aw, bw = float(a[w]), float(a[w]) + CYCLE_DEG
+        aw, bw = al[w], al[w] + CYCLE_DEG
         shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
-        r = _window_reason(c, aw, bw, int(badf[w]), int(iaf[w]), shift_f, fine.step_deg, vals[w:w + 3])
+        r = _window_reason(c, aw, bw, badf[w], iaf[w], shift_f, fine.step_deg, vals[w:w + 3])
         if r is None:
-            r = _window_reason(c, aw, bw, int(badg[w]), int(iag[w]), shift_g, grid.step_deg)
+            r = _window_reason(c, aw, bw, badg[w], iag[w], shift_g, grid.step_deg)
         res.append(r)
     if run0 is not None:
         runs.append((run0, pf[run0:]))
@@ -575,33 +578,34 @@ def _engine_cycles(state: CyclesState, knots: dict, ks: list):
     s = grid.step_deg
     half = 0.5 * CYCLE_DEG / n
     a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + (cfg.firing_tdc_deg[0] - half)
-    rows = int(round((a[0] + CYCLE_DEG - s) / s)) - int(round(a[0] / s)) + 1
+    al = a.tolist()
+    rows = int(round((al[0] + CYCLE_DEG - s) / s)) - int(round(al[0] / s)) + 1
     p_cyl = np.empty((len(ks), rows, n))
     reasons = [None] * len(ks)
     shift = int(round(state.phase_deg / s))
     for c in range(n):
-        lo0, hi0 = _knot_span(state, c, float(a[0]), float(a[0]) + CYCLE_DEG - s)
+        lo0, hi0 = _knot_span(state, c, al[0], al[0] + CYCLE_DEG - s)
         nkn = hi0 - lo0 + 1  # the same for every cycle: the knots repeat every cycle
         kidx = np.arange(len(ks))
         xp, fp, vals = _knot_range(state, knots, c, lo0, hi0 + len(ks) - 1)
-        _, r0, ia, bad = _peg_batch(state, grid, c, a, rows, xp, fp, kidx, nkn, out=p_cyl[:, :, c])
-        fine_knots = np.isfinite(fp)
-        ok = (bad == -1) & np.all([fine_knots[j:j + len(ks)] for j in range(nkn)], axis=0)
-        for w in np.flatnonzero(~ok).tolist():
-            if reasons[w] is None:
-                reasons[w] = _window_reason(c, float(a[w]), float(a[w]) + CYCLE_DEG - s, int(bad[w]), int(ia[w]),
-                                            shift, s, vals[w:w + nkn])
+        _, ia, bad = _peg_batch(state, grid, c, a, rows, xp, fp, kidx, nkn, out=p_cyl[:, :, c])
+        fpl = fp.tolist()
+        for w in range(len(ks)):
+            if reasons[w] is None and (bad[w] != -1 or any(v != v for v in fpl[w:w + nkn])):
+                reasons[w] = _window_reason(c, al[w], al[w] + CYCLE_DEG - s, bad[w], ia[w], shift, s,
+                                            vals[w:w + nkn])
     tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
     res = []
     for w, k in enumerate(ks):
         if reasons[w] is not None:
             res.append(reasons[w])
             continue
-        theta = (int(ia[w]) + shift + np.arange(rows)) * s
+        theta = (ia[w] + shift + np.arange(rows)) * s  # (the same grid index for every cylinder)
         owner = np.empty(rows, np.int64)
         p = np.empty(rows)
         _merge_owner(theta, CYCLE_DEG * k, tdc, half, p_cyl[w], owner, p)
-        res.append(EngineCycle(k, theta, grid.store_t[r0[w]:r0[w] + rows], p, owner + 1, p_cyl[w]))
+        r0 = ia[w] - grid.store_first
+        res.append(EngineCycle(k, theta, grid.store_t[r0:r0 + rows], p, owner + 1, p_cyl[w]))
     return res
 
 
