@@ -26,7 +26,9 @@ Two grids are produced:
 Angles are in the *trigger frame* (0 = the trigger TDC); :mod:`.cycles` finds the
 firing TDC and moves to the convention frame. A flagged revolution breaks the node map:
 grid points whose stencil would need it are never produced (the output jumps in index),
-and downstream stages skip the cycles that touch the hole.
+and downstream stages skip the cycles that touch the hole. The node runs before a break
+are kept until all their grid points are made, so a block that holds a break (e.g. a
+coalesced offline run) loses nothing before it.
 
 Stage contract: ``pressure_step(state, item) -> (state, PressureOut)`` with ``item`` an
 :class:`~crankpress.acquire.blocks.AnalogBlock` or a
@@ -176,6 +178,7 @@ class PressureState:
     next_sample: int = 0  # expected first_sample of the next analogue block
     node_theta: np.ndarray = field(default_factory=_empty)
     node_t: np.ndarray = field(default_factory=_empty)
+    pending: tuple = ()  # earlier node runs, ended by a break, whose grid points are not all made yet
     last_rev: int = -2
     next_fine: int = 0  # next fine grid index to compute
     fine_first: int = 0  # fine grid index of fine_buf[0] (FIR input)
@@ -339,13 +342,21 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
 
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     theta, t, last = state.node_theta, state.node_t, state.last_rev
+    pending = list(state.pending)
     index, valid = revs.index, revs.valid
     n = len(revs)
     i = 0
+
+    def close(theta, t):  # the map breaks: keep the run until its grid points are made
+        if theta.shape[0] >= 4:
+            pending.append((theta, t))
+        return _empty(), _empty()
+
     while i < n:  # one run of consecutive valid revolutions at a time
         r = int(index[i])
         if not valid[i]:
-            theta, t, last = _empty(), _empty(), -2  # the map breaks here
+            theta, t = close(theta, t)
+            last = -2
             i += 1
             continue
         j = i + 1
@@ -354,12 +365,13 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
         th_new = (360.0 * index[i:j, None] + state.mark_deg[None, :]).ravel()
         t_new = (revs.mark_ticks[i:j] / state.timebase_hz).ravel()
         if r != last + 1:
+            close(theta, t)
             theta, t = th_new, t_new
         else:
             theta, t = np.concatenate((theta, th_new)), np.concatenate((t, t_new))
         last = int(index[j - 1])
         i = j
-    return evolve(state, node_theta=theta, node_t=t, last_rev=last)
+    return evolve(state, node_theta=theta, node_t=t, last_rev=last, pending=tuple(pending))
 
 
 @numba.njit(cache=True)
@@ -424,17 +436,20 @@ def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=
     return t[:m], vals
 
 
-def _produce_fine(state: PressureState):
-    """Compute every fine grid point whose node and sample stencils are complete.
+def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
+    """Compute every fine grid point of the node run ``th``/``tn`` whose node and sample
+    stencils are complete.
 
     The new rows are written after the FIR buffer's tail (when they continue it), so
     that :func:`_produce_grid` need not concatenate.
-    Returns (state, trace, buffer values, buffer times, buffer first index) or (state, None, ...).
+    Returns (state, trace or None, buffer values, buffer times, buffer first index, whether
+    the run has no points left to make, the number of leading nodes no longer needed).
     """
     cfg = state.config
-    th, tn = state.node_theta, state.node_t
-    if th.shape[0] < 4 or state.samples.shape[0] < 4 or state.sample_rate_hz <= 0:
-        return state, None, None, None, 0
+    if th.shape[0] < 4:
+        return state, None, None, None, 0, True, 0
+    if state.samples.shape[0] < 4 or state.sample_rate_hz <= 0:
+        return state, None, None, None, 0, False, 0
     step = cfg.fine_step_deg
     j0 = max(state.next_fine, int(math.ceil(th[1] / step - 1e-9)))
     while j0 * step < th[1]:
@@ -443,7 +458,7 @@ def _produce_fine(state: PressureState):
     while j1 > j0 and (j1 - 1) * step >= th[-2]:
         j1 -= 1
     if j1 <= j0:
-        return state, None, None, None, 0
+        return state, None, None, None, 0, True, 0
     tail, tail_t, buf_first = state.fine_buf, state.fine_t, state.fine_first
     n_ch = state.samples.shape[1]
     if tail.shape[0] == 0 or buf_first + tail.shape[0] != j0 or tail.shape[1] != n_ch:
@@ -459,15 +474,14 @@ def _produce_fine(state: PressureState):
     if m < 0:  # the samples were trimmed away (cannot happen in order)
         raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
     if m == 0:
-        return state, None, None, None, 0
+        return state, None, None, None, 0, False, 0
     trace = AngleTrace(j0, step, t[row0:row0 + m], vals[row0:row0 + m], cfg.channels)
     # trim: nodes well behind, samples before the last stencil
     u_last = t[row0 + m - 1] * state.sample_rate_hz
     keep_s = max(int(math.floor(u_last)) - 2 - first, 0)
     keep_n = max(int(np.searchsorted(th, (j0 + m - 1) * step - 3.0)) - 2, 0)
-    state = evolve(state, next_fine=j0 + m, samples=state.samples[keep_s:],
-                    samples_first=first + keep_s, node_theta=th[keep_n:], node_t=tn[keep_n:])
-    return state, trace, vals[:row0 + m], t[:row0 + m], buf_first
+    state = evolve(state, next_fine=j0 + m, samples=state.samples[keep_s:], samples_first=first + keep_s)
+    return state, trace, vals[:row0 + m], t[:row0 + m], buf_first, j0 + m == j1, keep_n
 
 
 def _produce_grid(state: PressureState, buf, bt, first):
@@ -512,8 +526,30 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
         state = _add_revolutions(state, item)
     else:
         raise TypeError(f"pressure_step takes AnalogBlock or Revolutions, not {type(item).__name__}")
-    state, fine, buf, bt, buf_first = _produce_fine(state)
-    if fine is None:
-        return state, PressureOut()
-    state, grid = _produce_grid(state, buf, bt, buf_first)
-    return state, PressureOut((fine,), (grid,) if grid is not None else ())
+    fines, grids = [], []
+
+    def produce(state, th, tn):
+        state, fine, buf, bt, buf_first, done, keep_n = _produce_fine(state, th, tn)
+        if fine is not None:
+            fines.append(fine)
+            state, grid = _produce_grid(state, buf, bt, buf_first)
+            if grid is not None:
+                grids.append(grid)
+        return state, done, keep_n
+
+    # runs that ended at a break first (oldest first; a run is dropped once all its points
+    # are made), then the current run: a block holding a break loses nothing before it
+    pending = list(state.pending)
+    while pending:
+        th, tn = pending[0]
+        state, done, keep_n = produce(state, th, tn)
+        if not done:
+            pending[0] = (th[keep_n:], tn[keep_n:])
+            break
+        pending.pop(0)
+    state = evolve(state, pending=tuple(pending))
+    if not pending:
+        state, _done, keep_n = produce(state, state.node_theta, state.node_t)
+        if keep_n:
+            state = evolve(state, node_theta=state.node_theta[keep_n:], node_t=state.node_t[keep_n:])
+    return state, PressureOut(tuple(fines), tuple(grids))

@@ -159,6 +159,30 @@ def test_chunk_size_invariance():
     assert sorted(skipped, key=key) == sorted(skipped2, key=key)
 
 
+def test_chunk_size_invariance_across_a_flagged_revolution():
+    """Runs of ~2 s (offline coalescing) or single edges: a block that holds a flagged
+    revolution loses nothing before it, so both give the same cycles and reports."""
+    from crankpress.process.coalesce import coalesce
+
+    blocks = _glitch(processed(1, 40)[0], 3.0)
+    key = lambda c: (c.cycle, c.cylinder)  # noqa: E731
+    runs = []
+    for bl in (blocks, list(coalesce(blocks, 2.0)), split_blocks(blocks, 7)):
+        ccs, ecs, skipped = process_blocks(bl, calibration())
+        runs.append((sorted(ccs, key=key), ecs, sorted(skipped, key=key)))
+    (ccs, ecs, skipped), others = runs[0], runs[1:]
+    assert any("not covered" in s.reason for s in skipped)
+    for ccs2, ecs2, skipped2 in others:
+        assert [key(c) for c in ccs] == [key(c) for c in ccs2]
+        for a, b in zip(ccs, ccs2):
+            np.testing.assert_array_equal(a.p_bar, b.p_bar)
+            np.testing.assert_array_equal(a.grid_p_bar, b.grid_p_bar)
+        assert [e.cycle for e in ecs] == [e.cycle for e in ecs2]
+        for a, b in zip(ecs, ecs2):
+            np.testing.assert_array_equal(a.p_bar, b.p_bar)
+        assert skipped == skipped2
+
+
 def test_no_compression_contrast_is_an_error():
     st = cycles_init()
     n = 8000

@@ -22,3 +22,61 @@ def test_metrics_kernel_matches_numpy_reference():
         a, b = cycle_metrics(cc, geo), cycle_metrics_reference(cc, geo)
         for f in FIELDS:
             np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-9, atol=1e-9, err_msg=f)
+
+
+def _cycle_outputs(blocks, cal):
+    """The cycles stage's outputs step by step (the chain of ``process_blocks``)."""
+    from crankpress.acquire.blocks import AnalogBlock
+    from crankpress.process.cycles import cycles_flush, cycles_init, cycles_step
+    from crankpress.process.edges import EdgeState, edges_step
+    from crankpress.process.pressure import pressure_init, pressure_step
+    from crankpress.process.revolutions import RevolutionState, revolutions_step
+
+    ps, cs, es, rs, outs = pressure_init(cal), cycles_init(), EdgeState(), RevolutionState(), []
+    for b in blocks:
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+        elif isinstance(b, AnalogBlock):
+            item = b
+        else:
+            continue
+        ps, pout = pressure_step(ps, item)
+        if pout.fine:
+            cs, out = cycles_step(cs, pout)
+            outs.append(out)
+    outs.append(cycles_flush(cs)[1])
+    return outs
+
+
+def test_batched_metrics_equal_single_cycle_metrics_with_holes():
+    """``cycle_metrics_array`` over the stage's runs (and over runs it finds itself) gives
+    exactly the per-cycle kernel's figures, also when a flagged revolution splits a run."""
+    from test_cycles_metrics import _glitch
+
+    from crankpress.process.coalesce import coalesce
+    from crankpress.process.metrics import cycle_metrics_array
+
+    cal = calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks() if isinstance(b, CounterBlock)])
+    blocks = list(coalesce(_glitch(list(SimTestBed(cycles=40, seed=1).blocks()), 3.0), 2.0))  # mid-run
+    outs = _cycle_outputs(blocks, cal)
+    geo = EngineGeometry()
+    n_runs = n_skipped = n_split = n_long = 0
+    for out in outs:
+        ccs = out.cylinder_cycles
+        n_skipped += len(out.skipped)
+        covered = 0
+        for start, rows in out.fine_runs:  # the runs are the cycles' own arrays, in order
+            n_runs += 1
+            for i in range(rows.shape[0]):
+                assert np.shares_memory(rows[i], ccs[start + i].p_bar)
+                np.testing.assert_array_equal(rows[i], ccs[start + i].p_bar)
+            covered += rows.shape[0]
+        assert covered == len(ccs)
+        single = np.array([[getattr(cycle_metrics(cc, geo), f) for f in FIELDS] for cc in ccs]).reshape(-1, 9)
+        np.testing.assert_array_equal(cycle_metrics_array(ccs, geo, runs=out.fine_runs), single)
+        np.testing.assert_array_equal(cycle_metrics_array(ccs, geo), single)
+        per_cylinder = [ccs[start].cylinder for start, _rows in out.fine_runs]
+        n_split += len(per_cylinder) - len(set(per_cylinder))  # a cylinder with two runs in one step
+        n_long += sum(rows.shape[0] > 1 for _start, rows in out.fine_runs)
+    assert n_skipped > 0 and n_split > 0 and n_long > 0
