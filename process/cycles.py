@@ -427,13 +427,6 @@ def _knot_means(man, cyl, b_deg, half_deg, step, buf_first, buf_end, store_first
         out[i] = mm - mc
 
 
-def _knot(state: CyclesState, knots: dict, c: int, k: int):
-    """Offset (bar) at intake BDC (c, k), or a reason string; cached in ``knots``."""
-    if (c, k) not in knots:
-        _knots_into(state, knots, c, [k])
-    return knots[(c, k)]
-
-
 def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
     """Compute the knots (c, k) for ``ks`` (one kernel call) and cache them in ``knots``."""
     buf = state.fine
@@ -724,12 +717,12 @@ def cycles_flush(state: CyclesState) -> tuple[CyclesState, CyclesOut]:
     return state, out
 
 
-def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config=None):
-    """Offline driver: counter and analogue blocks -> (cylinder cycles, engine cycles, skipped).
+def iter_cycle_outputs(blocks, calibration=None, pressure_config=None, cycles_config=None):
+    """Offline driver: counter and analogue blocks -> the :class:`CyclesOut` of every step.
 
     Runs edges -> revolutions -> :func:`~crankpress.process.pressure.pressure_step` ->
-    :func:`cycles_step` over ``blocks`` (other block types are ignored) and flushes.
-    The same stages, fed block by block, serve a live stream.
+    :func:`cycles_step` over ``blocks`` (other block types are ignored); the last output
+    is that of :func:`cycles_flush`. The same stages, fed block by block, serve a live stream.
     """
     from ..acquire.blocks import AnalogBlock, CounterBlock
     from .edges import EdgeState, edges_step
@@ -740,11 +733,6 @@ def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config
     ps = pressure_init(calibration, pcfg)
     cs = cycles_init(cycles_config, pcfg.fine_step_deg, pcfg.grid_step_deg)
     es, rs = EdgeState(), RevolutionState()
-    ccs, ecs, skipped = [], [], []
-
-    def collect(out):
-        ccs.extend(out.cylinder_cycles), ecs.extend(out.engine_cycles), skipped.extend(out.skipped)
-
     for b in blocks:
         if isinstance(b, CounterBlock):
             es, e = edges_step(es, b)
@@ -758,7 +746,14 @@ def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config
         ps, pout = pressure_step(ps, item)
         if pout.fine:
             cs, out = cycles_step(cs, pout)
-            collect(out)
-    cs, out = cycles_flush(cs)
-    collect(out)
+            yield out
+    yield cycles_flush(cs)[1]
+
+
+def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config=None):
+    """Offline driver: counter and analogue blocks -> (cylinder cycles, engine cycles, skipped),
+    collected from :func:`iter_cycle_outputs`."""
+    ccs, ecs, skipped = [], [], []
+    for out in iter_cycle_outputs(blocks, calibration, pressure_config, cycles_config):
+        ccs.extend(out.cylinder_cycles), ecs.extend(out.engine_cycles), skipped.extend(out.skipped)
     return ccs, ecs, skipped

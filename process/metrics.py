@@ -26,7 +26,7 @@ import numpy as np
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_many", "cycle_metrics_array", "cycle_metrics_reference", "pmax_refined",
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_array", "cycle_metrics_reference", "pmax_refined",
            "imep_bar", "point_statistics"]
 
 
@@ -315,47 +315,19 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
                               half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r])
 
 
-def _row_runs(ccs):
-    """Split ``ccs`` into runs whose ``p_bar`` are consecutive rows of one 2-D array (the
-    way :mod:`.cycles` produces them) on the same local grid: (start, stop, rows)."""
-    runs, i = [], 0
-    while i < len(ccs):
-        p, th = ccs[i].p_bar, ccs[i].theta_local_deg
-        base = p.base
-        j = i + 1
-        if (isinstance(base, np.ndarray) and base.ndim == 2 and base.flags.c_contiguous
-                and base.dtype == np.float64 and base.shape[1] == p.shape[0]):
-            ptr0, stride = base.__array_interface__["data"][0], base.strides[0]
-            row0, rem = divmod(p.__array_interface__["data"][0] - ptr0, stride)
-            if rem == 0 and 0 <= row0 < base.shape[0]:
-                while (j < len(ccs) and row0 + j - i < base.shape[0] and ccs[j].p_bar.base is base
-                       and ccs[j].theta_local_deg is th
-                       and ccs[j].p_bar.__array_interface__["data"][0] == ptr0 + (row0 + j - i) * stride):
-                    j += 1
-                runs.append((i, j, base[row0:row0 + j - i]))
-                i = j
-                continue
-        runs.append((i, j, None))
-        i = j
-    return runs
-
-
 def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None,
                         runs=None) -> np.ndarray:
     """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
     order of :class:`CycleMetrics` after ``cylinder``; one kernel call per run of cycles
-    that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``, found
-    from the arrays if not given)."""
+    that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
+    outside the runs, or all without them, one call each)."""
     cfg = config if config is not None else MetricsConfig()
     out = np.empty((len(ccs), 9))
-    if runs is None:
-        spans = _row_runs(ccs)
-    else:  # (start, rows): fill the gaps between runs with single cycles
-        spans, i = [], 0
-        for start, rows in runs:
-            spans += [(k, k + 1, None) for k in range(i, start)] + [(start, start + rows.shape[0], rows)]
-            i = start + rows.shape[0]
-        spans += [(k, k + 1, None) for k in range(i, len(ccs))]
+    spans, i = [], 0  # (start, stop, rows or None); the gaps between runs as single cycles
+    for start, rows in (runs or ()):
+        spans += [(k, k + 1, None) for k in range(i, start)] + [(start, start + rows.shape[0], rows)]
+        i = start + rows.shape[0]
+    spans += [(k, k + 1, None) for k in range(i, len(ccs))]
     for i, j, rows in spans:
         theta0, step, n = _grid_of(ccs[i].theta_local_deg)
         prep = _prepared(geometry, cfg, theta0, step, n)
@@ -365,12 +337,6 @@ def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | N
         else:
             _cycle_metrics_rows(theta0, step, rows, *prep, out[i:j])
     return out
-
-
-def cycle_metrics_many(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None) -> list:
-    """:func:`cycle_metrics` of many cycles (the same numbers), batched."""
-    vals = cycle_metrics_array(ccs, geometry, config).tolist()
-    return [CycleMetrics(cc.cycle, cc.cylinder, *v) for cc, v in zip(ccs, vals)]
 
 
 #: Per-grid constants of :func:`cycle_metrics` (volume table, window indices), by

@@ -6,7 +6,7 @@ from crankpress.acquire.blocks import CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
 from crankpress.process.calibration import calibrate_from_blocks
-from crankpress.process.cycles import process_blocks
+from crankpress.process.cycles import iter_cycle_outputs, process_blocks
 from crankpress.process.metrics import cycle_metrics, cycle_metrics_reference
 
 FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
@@ -24,33 +24,8 @@ def test_metrics_kernel_matches_numpy_reference():
             np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-9, atol=1e-9, err_msg=f)
 
 
-def _cycle_outputs(blocks, cal):
-    """The cycles stage's outputs step by step (the chain of ``process_blocks``)."""
-    from crankpress.acquire.blocks import AnalogBlock
-    from crankpress.process.cycles import cycles_flush, cycles_init, cycles_step
-    from crankpress.process.edges import EdgeState, edges_step
-    from crankpress.process.pressure import pressure_init, pressure_step
-    from crankpress.process.revolutions import RevolutionState, revolutions_step
-
-    ps, cs, es, rs, outs = pressure_init(cal), cycles_init(), EdgeState(), RevolutionState(), []
-    for b in blocks:
-        if isinstance(b, CounterBlock):
-            es, e = edges_step(es, b)
-            rs, item = revolutions_step(rs, e)
-        elif isinstance(b, AnalogBlock):
-            item = b
-        else:
-            continue
-        ps, pout = pressure_step(ps, item)
-        if pout.fine:
-            cs, out = cycles_step(cs, pout)
-            outs.append(out)
-    outs.append(cycles_flush(cs)[1])
-    return outs
-
-
 def test_batched_metrics_equal_single_cycle_metrics_with_holes():
-    """``cycle_metrics_array`` over the stage's runs (and over runs it finds itself) gives
+    """``cycle_metrics_array`` over the stage's runs (and cycle by cycle without them) gives
     exactly the per-cycle kernel's figures, also when a flagged revolution splits a run."""
     from test_cycles_metrics import _glitch
 
@@ -59,7 +34,7 @@ def test_batched_metrics_equal_single_cycle_metrics_with_holes():
 
     cal = calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks() if isinstance(b, CounterBlock)])
     blocks = list(coalesce(_glitch(list(SimTestBed(cycles=40, seed=1).blocks()), 3.0), 2.0))  # mid-run
-    outs = _cycle_outputs(blocks, cal)
+    outs = list(iter_cycle_outputs(blocks, cal))
     geo = EngineGeometry()
     n_runs = n_skipped = n_split = n_long = 0
     for out in outs:
