@@ -224,6 +224,21 @@ def put_rows_reference(store, store_t, row, gap, vals, t):
     store_t[row + gap:row + gap + t.shape[0]] = t
 
 
+def _adopt(buf: _Buf, fs) -> _Buf | None:
+    """``buf`` extended to the end of the pressure stage's fine store ``fs`` (a
+    :class:`~crankpress.process.pressure.FineStore`) by referring to it, without copying;
+    ``None`` when ``fs`` does not hold all of ``buf``'s rows (then the traces are copied).
+
+    ``fs`` and ``buf`` come from the same stream, so equal indices hold equal values; the
+    store has no holes inside ``[fs.first, fs.end)`` (it starts afresh at one)."""
+    first = max(buf.first, fs.first)
+    if buf.length and (buf.first < fs.first or buf.end > fs.end):
+        return None
+    if fs.end < first:
+        return None
+    return _Buf(buf.step_deg, first, fs.end - first, fs.store_first, fs.store, fs.store_t, fs.written)
+
+
 def _trim(buf: _Buf, first: int) -> _Buf:
     k = min(max(first - buf.first, 0), buf.length)
     return evolve(buf, first=buf.first + k, length=buf.length - k)
@@ -691,8 +706,12 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
         (:class:`EngineCycle`) and ``skipped`` (:class:`SkippedCycle`).
     """
     fine, grid = state.fine, state.grid
-    for tr in pressure.fine:
-        fine = _put(fine, tr)
+    adopted = _adopt(fine, pressure.fine_store) if pressure.fine_store is not None else None
+    if adopted is not None:
+        fine = adopted
+    else:
+        for tr in pressure.fine:
+            fine = _put(fine, tr)
     for tr in pressure.grid:
         grid = _put(grid, tr)
     state = evolve(state, fine=fine, grid=grid)

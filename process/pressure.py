@@ -52,7 +52,7 @@ from .calibration import EncoderCalibration
 from .interp import _lagrange4
 from .revolutions import Revolutions
 
-__all__ = ["PressureConfig", "AngleTrace", "PressureOut", "PressureState", "pressure_init",
+__all__ = ["PressureConfig", "AngleTrace", "FineStore", "PressureOut", "PressureState", "pressure_init",
            "pressure_step", "grid_fir", "PressureInputError"]
 
 
@@ -80,6 +80,10 @@ class PressureConfig:
         FIR half-length in grid steps (taps = 2 * half_width * ratio + 1).
     kaiser_beta : float
         Kaiser window parameter of the FIR.
+    fine_keep_deg : float
+        How much of the fine grid a new fine store starts with (the store rolls over when
+        full), deg: enough for the cycle stage's window and knots, so it can use the store
+        without copying.
     """
 
     cylinder_channels: tuple = ("p_cyl1", "p_cyl2", "p_cyl3")
@@ -89,6 +93,7 @@ class PressureConfig:
     grid_cutoff: float = 0.8
     fir_half_width: int = 4
     kaiser_beta: float = 6.0
+    fine_keep_deg: float = 3600.0
 
     def __post_init__(self):
         r = self.grid_step_deg / self.fine_step_deg
@@ -149,11 +154,29 @@ class AngleTrace:
 
 
 @dataclass(frozen=True)
+class FineStore:
+    """The fine grid points the stage retains: fine indices ``first .. end - 1`` are
+    columns ``first - store_first ..`` of ``store`` (n_ch, cap), channel-major, and of
+    ``store_t``. Append-only: columns before ``written[0]`` never change, so a later stage
+    may keep referring to them instead of copying (``written`` is shared by every state
+    that appends to ``store``; a state appends in place only at that mark)."""
+
+    store: np.ndarray
+    store_t: np.ndarray
+    written: np.ndarray
+    store_first: int
+    first: int
+    end: int
+
+
+@dataclass(frozen=True)
 class PressureOut:
-    """Output of one step: new stretches of the fine and of the (filtered) grid."""
+    """Output of one step: new stretches of the fine and of the (filtered) grid, and the
+    fine store they live in (``None`` when no fine point was made)."""
 
     fine: tuple = ()
     grid: tuple = ()
+    fine_store: FineStore | None = None
 
 
 def _empty(shape=(0,)):
@@ -180,10 +203,13 @@ class PressureState:
     node_t: np.ndarray = field(default_factory=_empty)
     pending: tuple = ()  # earlier node runs, ended by a break, whose grid points are not all made yet
     last_rev: int = -2
-    next_fine: int = 0  # next fine grid index to compute
-    fine_first: int = 0  # fine grid index of fine_buf[0] (FIR input)
-    fine_buf: np.ndarray = field(default_factory=lambda: _empty((0, 0)))
-    fine_t: np.ndarray = field(default_factory=_empty)
+    next_fine: int = 0  # next fine grid index to compute (= end of the stored stretch)
+    fine_store: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # (n_ch, cap) channel-major
+    fine_store_t: np.ndarray = field(default_factory=_empty)
+    fine_written: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))  # columns in use (shared)
+    fine_store_first: int = 0  # fine grid index of column 0
+    fine_first: int = 0  # first fine grid index retained
+    fir_first: int = 0  # first fine grid index of the hole-free stretch (FIR input)
     next_grid: int = 0
 
 
@@ -222,11 +248,13 @@ def _interp_samples(samples, first, u, out):
 
 
 @numba.njit(cache=True)
-def _interp_codes4(codes, first, u, scale, offset, out):
-    """:func:`_interp_samples` (4 channels, unrolled) through raw codes, then ``* scale + offset`` per channel
-    (the same values as :func:`_interp_samples` followed by the scaling)."""
+def _interp_codes4(codes, first, u, scale, offset, out, col0):
+    """:func:`_interp_samples` (4 channels, unrolled) through raw codes, then ``* scale + offset`` per
+    channel, into columns ``col0 ..`` of the channel-major ``out`` (4, cap) (the same values as
+    :func:`_interp_samples` followed by the scaling)."""
     a0, a1, a2, a3 = scale[0], scale[1], scale[2], scale[3]
     b0, b1, b2, b3 = offset[0], offset[1], offset[2], offset[3]
+    o0, o1, o2, o3 = out[0], out[1], out[2], out[3]
     for j in range(u.shape[0]):
         i0 = int(math.floor(u[j]))
         s = u[j] - i0
@@ -235,74 +263,81 @@ def _interp_codes4(codes, first, u, scale, offset, out):
         w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
         w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
         k = np.uint64(i0 - first)  # >= 1 (the caller's contract): unsigned, no wraparound code
-        out[j, 0] = (w0 * codes[k - _U1, 0] + w1 * codes[k, 0] + w2 * codes[k + _U1, 0] + w3 * codes[k + _U2, 0]) * a0 + b0
-        out[j, 1] = (w0 * codes[k - _U1, 1] + w1 * codes[k, 1] + w2 * codes[k + _U1, 1] + w3 * codes[k + _U2, 1]) * a1 + b1
-        out[j, 2] = (w0 * codes[k - _U1, 2] + w1 * codes[k, 2] + w2 * codes[k + _U1, 2] + w3 * codes[k + _U2, 2]) * a2 + b2
-        out[j, 3] = (w0 * codes[k - _U1, 3] + w1 * codes[k, 3] + w2 * codes[k + _U1, 3] + w3 * codes[k + _U2, 3]) * a3 + b3
+        r = np.uint64(col0 + j)
+        o0[r] = (w0 * codes[k - _U1, 0] + w1 * codes[k, 0] + w2 * codes[k + _U1, 0] + w3 * codes[k + _U2, 0]) * a0 + b0
+        o1[r] = (w0 * codes[k - _U1, 1] + w1 * codes[k, 1] + w2 * codes[k + _U1, 1] + w3 * codes[k + _U2, 1]) * a1 + b1
+        o2[r] = (w0 * codes[k - _U1, 2] + w1 * codes[k, 2] + w2 * codes[k + _U1, 2] + w3 * codes[k + _U2, 2]) * a2 + b2
+        o3[r] = (w0 * codes[k - _U1, 3] + w1 * codes[k, 3] + w2 * codes[k + _U1, 3] + w3 * codes[k + _U2, 3]) * a3 + b3
+
+
+@numba.njit(cache=True)
+def _interp_codes(codes, first, u, scale, offset, out, col0):
+    """:func:`_interp_codes4` for any number of channels (the same arithmetic)."""
+    for j in range(u.shape[0]):
+        i0 = int(math.floor(u[j]))
+        s = u[j] - i0
+        w0 = -s * (s - 1.0) * (s - 2.0) * _SIXTH
+        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
+        w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
+        w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
+        k = i0 - first
+        for c in range(codes.shape[1]):
+            v = (w0 * codes[k - 1, c] + w1 * codes[k, c] + w2 * codes[k + 1, c] + w3 * codes[k + 2, c])
+            out[c, col0 + j] = v * scale[c] + offset[c]
 
 
 @numba.njit(cache=True)
 def _fir_decimate(x, h, ratio, start, n_out, out):
-    """``out[m] = sum_k h[k] x[start + m ratio + k]`` (``x`` (n, n_ch), ``out`` (n_out, n_ch)).
-
-    Taps outer, channels inner: one pass over the contiguous rows of ``x`` per output
-    (the channels of a row are adjacent), summed in tap order for every channel.
-    """
+    """``out[c, m] = sum_k h[k] x[c, start + m ratio + k]`` (channel-major: ``x`` (n_ch, n),
+    ``out`` (n_ch, n_out)), summed in tap order."""
     nt = h.shape[0]
-    nc = x.shape[1]
-    acc = np.empty(nc)
-    for m in range(n_out):
-        base = start + m * ratio
-        for c in range(nc):
-            acc[c] = 0.0
-        for k in range(nt):
-            hk = h[k]
-            for c in range(nc):
-                acc[c] += hk * x[base + k, c]
-        for c in range(nc):
-            out[m, c] = acc[c]
+    for c in range(x.shape[0]):
+        for m in range(n_out):
+            base = start + m * ratio
+            acc = 0.0
+            for k in range(nt):
+                acc += h[k] * x[c, base + k]
+            out[c, m] = acc
 
 
 @numba.njit(cache=True)
 def _fir_decimate4(x, h, ratio, start, n_out, out):
     """:func:`_fir_decimate` for exactly 4 channels (the same sums in the same order).
 
-    Two outputs at a time (eight independent accumulator chains instead of four), over
-    the flat row-major buffers with unsigned indices (no negative-index wraparound code
-    in the inner loop).
+    Two outputs of all four channels at a time (eight independent accumulator chains),
+    with unsigned indices (no negative-index wraparound code in the inner loop).
     """
     nt = h.shape[0]
-    xf = x.reshape(-1)
-    of = out.reshape(-1)
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    d = np.uint64(ratio)
     m = 0
     while m < n_out:
         pair = m + 1 < n_out
-        i0 = np.uint64((start + m * ratio) * 4)
-        i1 = i0 + np.uint64(ratio * 4) if pair else i0  # (a lone last output: computed twice)
+        i0 = np.uint64(start + m * ratio)
+        i1 = i0 + d if pair else i0  # (a lone last output: computed twice)
         a0 = a1 = a2 = a3 = 0.0
         c0 = c1 = c2 = c3 = 0.0
         for k in range(nt):
             hk = h[k]
-            i = i0 + _U4 * np.uint64(k)
-            j = i1 + _U4 * np.uint64(k)
-            a0 += hk * xf[i]
-            a1 += hk * xf[i + _U1]
-            a2 += hk * xf[i + _U2]
-            a3 += hk * xf[i + _U3]
-            c0 += hk * xf[j]
-            c1 += hk * xf[j + _U1]
-            c2 += hk * xf[j + _U2]
-            c3 += hk * xf[j + _U3]
-        o = np.uint64(4 * m)
-        of[o] = a0
-        of[o + _U1] = a1
-        of[o + _U2] = a2
-        of[o + _U3] = a3
+            i = i0 + np.uint64(k)
+            j = i1 + np.uint64(k)
+            a0 += hk * x0[i]
+            a1 += hk * x1[i]
+            a2 += hk * x2[i]
+            a3 += hk * x3[i]
+            c0 += hk * x0[j]
+            c1 += hk * x1[j]
+            c2 += hk * x2[j]
+            c3 += hk * x3[j]
+        out[0, m] = a0
+        out[1, m] = a1
+        out[2, m] = a2
+        out[3, m] = a3
         if pair:
-            of[o + _U4] = c0
-            of[o + _U4 + _U1] = c1
-            of[o + _U4 + _U2] = c2
-            of[o + _U4 + _U3] = c3
+            out[0, m + 1] = c0
+            out[1, m + 1] = c1
+            out[2, m + 1] = c2
+            out[3, m + 1] = c3
         m += 2
 
 
@@ -375,23 +410,24 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
 
 
 @numba.njit(cache=True)
-def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out, scale, offset):
-    """Fine grid points ``j0 .. j1 - 1`` into rows ``row0 ..`` of ``t_out`` / ``vals_out``.
+def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out, scale, offset):
+    """Fine grid points ``j0 .. j1 - 1`` into columns ``col0 ..`` of ``t_out`` (cap,) and
+    the channel-major ``vals_out`` (n_ch, cap).
 
     Time of each grid angle by :func:`_lagrange4` through the nodes, then the samples
-    by :func:`_interp_samples` through the raw codes, scaled ``* scale + offset`` per
+    by the 4-point Lagrange cubic through the raw codes, scaled ``* scale + offset`` per
     channel (the cubic reproduces a linear map), for as many leading points as the
     samples cover. Returns their number, or -1 when the first point needs samples before
-    ``first``.
+    ``first``. Columns past the returned count may have been written (times only).
     """
     nq = j1 - j0
     q = np.empty(nq)
     for j in range(nq):
         q[j] = (j0 + j) * step
-    t = t_out[row0:row0 + nq]
+    t = t_out[col0:col0 + nq]
     _lagrange4(th, tn, q, t)
     n = samples.shape[0]
-    u = np.empty(nq)
+    u = q  # (q is not needed any more)
     m = 0
     for j in range(nq):
         u[j] = t[j] * fs
@@ -403,14 +439,10 @@ def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, row0, t_out, vals_out
         if f > first + n - 3:
             break
         m += 1
-    out = vals_out[row0:row0 + m]
     if samples.shape[1] == 4:
-        _interp_codes4(samples, first, u[:m], scale, offset, out)
+        _interp_codes4(samples, first, u[:m], scale, offset, vals_out, col0)
     else:
-        _interp_samples(samples, first, u[:m], out)
-        for j in range(m):
-            for c in range(out.shape[1]):
-                out[j, c] = out[j, c] * scale[c] + offset[c]
+        _interp_codes(samples, first, u[:m], scale, offset, vals_out, col0)
     return m
 
 
@@ -436,20 +468,46 @@ def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=
     return t[:m], vals
 
 
+def _fine_room(state: PressureState, j0: int, j1: int, n_ch: int) -> PressureState:
+    """State whose fine store can take points ``j0 .. j1 - 1`` in place.
+
+    Appends after this state's own last point when it continues it and no other state
+    has appended there (the ``fine_written`` mark); otherwise a new store, holding the
+    last ``fine_keep_deg`` of the stretch when ``j0`` continues it (nothing at a hole).
+    """
+    cfg = state.config
+    store, first, end = state.fine_store, state.fine_first, state.next_fine
+    continues = store.shape[1] > 0 and end == j0 and store.shape[0] == n_ch
+    if (continues and state.fine_written[0] == end - state.fine_store_first
+            and j1 - state.fine_store_first <= store.shape[1]):
+        return state
+    keep_from = max(first, end - max(int(round(cfg.fine_keep_deg / cfg.fine_step_deg)), state.fir.shape[0])) \
+        if continues else j0
+    live = j0 - keep_from
+    cap = max(2 * (j1 - keep_from), 1 << 19)
+    new, new_t = np.empty((n_ch, cap)), np.empty(cap)
+    if live:
+        r = keep_from - state.fine_store_first
+        new[:, :live] = store[:, r:r + live]
+        new_t[:live] = state.fine_store_t[r:r + live]
+    return evolve(state, fine_store=new, fine_store_t=new_t, fine_written=np.array([live], np.int64),
+                  fine_store_first=keep_from, fine_first=keep_from,
+                  fir_first=state.fir_first if continues else j0)
+
+
 def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
     """Compute every fine grid point of the node run ``th``/``tn`` whose node and sample
-    stencils are complete.
+    stencils are complete, into the fine store (after the stretch it continues, or
+    starting afresh at a hole).
 
-    The new rows are written after the FIR buffer's tail (when they continue it), so
-    that :func:`_produce_grid` need not concatenate.
-    Returns (state, trace or None, buffer values, buffer times, buffer first index, whether
-    the run has no points left to make, the number of leading nodes no longer needed).
+    Returns (state, trace or None, whether the run has no points left to make, the number
+    of leading nodes no longer needed).
     """
     cfg = state.config
     if th.shape[0] < 4:
-        return state, None, None, None, 0, True, 0
+        return state, None, True, 0
     if state.samples.shape[0] < 4 or state.sample_rate_hz <= 0:
-        return state, None, None, None, 0, False, 0
+        return state, None, False, 0
     step = cfg.fine_step_deg
     j0 = max(state.next_fine, int(math.ceil(th[1] / step - 1e-9)))
     while j0 * step < th[1]:
@@ -458,50 +516,54 @@ def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
     while j1 > j0 and (j1 - 1) * step >= th[-2]:
         j1 -= 1
     if j1 <= j0:
-        return state, None, None, None, 0, True, 0
-    tail, tail_t, buf_first = state.fine_buf, state.fine_t, state.fine_first
+        return state, None, True, 0
     n_ch = state.samples.shape[1]
-    if tail.shape[0] == 0 or buf_first + tail.shape[0] != j0 or tail.shape[1] != n_ch:
-        tail, tail_t, buf_first = np.zeros((0, n_ch)), _empty(), j0  # hole: the FIR starts afresh
-    row0 = tail.shape[0]
-    vals = np.empty((row0 + j1 - j0, n_ch))
-    t = np.empty(row0 + j1 - j0)
-    vals[:row0] = tail
-    t[:row0] = tail_t
+    room = _fine_room(state, j0, j1, n_ch)
     first = state.samples_first
-    m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, row0, t, vals,
-                     state.code_scale, state.code_offset)
+    col0 = j0 - room.fine_store_first
+    m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, col0, room.fine_store_t,
+                     room.fine_store, state.code_scale, state.code_offset)
     if m < 0:  # the samples were trimmed away (cannot happen in order)
         raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
     if m == 0:
-        return state, None, None, None, 0, False, 0
-    trace = AngleTrace(j0, step, t[row0:row0 + m], vals[row0:row0 + m], cfg.channels)
+        return state, None, False, 0
+    state = room
+    state.fine_written[0] = col0 + m
+    trace = AngleTrace(j0, step, state.fine_store_t[col0:col0 + m], state.fine_store[:, col0:col0 + m].T,
+                       cfg.channels)
     # trim: nodes well behind, samples before the last stencil
-    u_last = t[row0 + m - 1] * state.sample_rate_hz
+    u_last = state.fine_store_t[col0 + m - 1] * state.sample_rate_hz
     keep_s = max(int(math.floor(u_last)) - 2 - first, 0)
     keep_n = max(int(np.searchsorted(th, (j0 + m - 1) * step - 3.0)) - 2, 0)
     state = evolve(state, next_fine=j0 + m, samples=state.samples[keep_s:], samples_first=first + keep_s)
-    return state, trace, vals[:row0 + m], t[:row0 + m], buf_first, j0 + m == j1, keep_n
+    return state, trace, j0 + m == j1, keep_n
 
 
-def _produce_grid(state: PressureState, buf, bt, first):
-    """The FIR buffer (tail + new fine rows, from :func:`_produce_fine`): the grid points now complete."""
+def _produce_grid(state: PressureState):
+    """The grid points whose FIR stencil now lies in the fine store's hole-free stretch."""
     cfg = state.config
     ratio, half = cfg.ratio, (state.fir.shape[0] - 1) // 2
-    last = first + buf.shape[0] - 1
-    m0 = max(state.next_grid, -(-(first + half) // ratio))
+    last = state.next_fine - 1
+    m0 = max(state.next_grid, -(-(state.fir_first + half) // ratio))
     m1 = (last - half) // ratio  # inclusive
-    trace = None
-    if m1 >= m0:
-        n_out = m1 - m0 + 1
-        out = np.empty((n_out, buf.shape[1]))
-        (_fir_decimate4 if buf.shape[1] == 4 else _fir_decimate)(
-            buf, state.fir, ratio, m0 * ratio - half - first, n_out, out)
-        t = bt[m0 * ratio - first:m1 * ratio - first + 1:ratio].copy()
-        trace = AngleTrace(m0, cfg.grid_step_deg, t, out, cfg.channels)
-        keep = (m1 + 1) * ratio - half - first
-        return evolve(state, next_grid=m1 + 1, fine_buf=buf[keep:], fine_t=bt[keep:], fine_first=first + keep), trace
-    return evolve(state, fine_buf=buf, fine_t=bt, fine_first=first), trace
+    if m1 < m0:
+        return state, None
+    n_out = m1 - m0 + 1
+    store = state.fine_store
+    out = np.empty((store.shape[0], n_out))
+    (_fir_decimate4 if store.shape[0] == 4 else _fir_decimate)(
+        store, state.fir, ratio, m0 * ratio - half - state.fine_store_first, n_out, out)
+    c0 = m0 * ratio - state.fine_store_first
+    t = state.fine_store_t[c0:c0 + (n_out - 1) * ratio + 1:ratio].copy()
+    return evolve(state, next_grid=m1 + 1), AngleTrace(m0, cfg.grid_step_deg, t, out.T, cfg.channels)
+
+
+def fine_store_view(state: PressureState) -> FineStore | None:
+    """The fine points the stage retains, as a :class:`FineStore` (``None`` before any)."""
+    if state.fine_store.shape[1] == 0:
+        return None
+    return FineStore(state.fine_store, state.fine_store_t, state.fine_written, state.fine_store_first,
+                     state.fine_first, state.next_fine)
 
 
 def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOut]:
@@ -529,10 +591,10 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
     fines, grids = [], []
 
     def produce(state, th, tn):
-        state, fine, buf, bt, buf_first, done, keep_n = _produce_fine(state, th, tn)
+        state, fine, done, keep_n = _produce_fine(state, th, tn)
         if fine is not None:
             fines.append(fine)
-            state, grid = _produce_grid(state, buf, bt, buf_first)
+            state, grid = _produce_grid(state)
             if grid is not None:
                 grids.append(grid)
         return state, done, keep_n
@@ -552,4 +614,4 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
         state, _done, keep_n = produce(state, state.node_theta, state.node_t)
         if keep_n:
             state = evolve(state, node_theta=state.node_theta[keep_n:], node_t=state.node_t[keep_n:])
-    return state, PressureOut(tuple(fines), tuple(grids))
+    return state, PressureOut(tuple(fines), tuple(grids), fine_store_view(state) if fines else None)

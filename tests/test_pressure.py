@@ -117,14 +117,14 @@ def test_interp_samples_matches_numpy_lagrange():
 
 def test_fir_decimate_matches_numpy_convolution():
     rng = np.random.default_rng(2)
-    x = rng.standard_normal((500, 2))
+    x = rng.standard_normal((2, 500))  # channel-major
     h = grid_fir(PressureConfig())
     ratio, start, n_out = 10, 3, (500 - 3 - h.size) // 10 + 1
-    out = np.empty((n_out, 2))
+    out = np.empty((2, n_out))
     _fir_decimate(x, h, ratio, start, n_out, out)
     for c in range(2):
-        full = np.convolve(x[:, c], h[::-1], mode="valid")  # full[i] = sum_k h[k] x[i + k]
-        np.testing.assert_allclose(out[:, c], full[start::ratio][:n_out], atol=1e-12)
+        full = np.convolve(x[c], h[::-1], mode="valid")  # full[i] = sum_k h[k] x[i + k]
+        np.testing.assert_allclose(out[c], full[start::ratio][:n_out], atol=1e-12)
 
 
 def test_fir_response():

@@ -10,23 +10,23 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
 from crankpress.process.edges import EdgeState, edges_step
 from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate, _fir_decimate4,
-                                         _interp_codes4, _interp_samples, grid_fir, pressure_init, pressure_step)
+                                         _interp_codes, _interp_codes4, _interp_samples, grid_fir, pressure_init, pressure_step)
 from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
 
 
 def test_fir_decimate4_matches_numpy_convolution_and_general_kernel():
     rng = np.random.default_rng(5)
-    x = rng.standard_normal((900, 4))
+    x = rng.standard_normal((4, 900))  # channel-major, as the fine store
     h = grid_fir(PressureConfig())
     ratio, start = 10, 7
-    n_out = (900 - start - h.size) // ratio + 1
-    out4, out = np.empty((n_out, 4)), np.empty((n_out, 4))
-    _fir_decimate4(x, h, ratio, start, n_out, out4)
-    _fir_decimate(x, h, ratio, start, n_out, out)
-    np.testing.assert_array_equal(out4, out)  # the same sums in the same order
-    for c in range(4):
-        full = np.convolve(x[:, c], h[::-1], mode="valid")
-        np.testing.assert_allclose(out4[:, c], full[start::ratio][:n_out], atol=1e-12)
+    for n_out in ((900 - start - h.size) // ratio + 1, (900 - start - h.size) // ratio):  # odd and even counts
+        out4, out = np.empty((4, n_out)), np.empty((4, n_out))
+        _fir_decimate4(x, h, ratio, start, n_out, out4)
+        _fir_decimate(x, h, ratio, start, n_out, out)
+        np.testing.assert_array_equal(out4, out)  # the same sums in the same order
+        for c in range(4):
+            full = np.convolve(x[c], h[::-1], mode="valid")
+            np.testing.assert_allclose(out4[c], full[start::ratio][:n_out], atol=1e-12)
 
 
 def _block(rng, n=300, first=0, gain=1.0):
@@ -45,10 +45,14 @@ def test_interp_codes4_equals_interpolated_block_values():
     scale = np.array([c.volts_per_code * c.unit_per_volt for c in chans])
     offset = np.array([c.volts_offset * c.unit_per_volt + c.unit_offset for c in chans])
     u = np.sort(rng.uniform(201, 290, 400))
-    got, ref = np.empty((400, 4)), np.empty((400, 4))
-    _interp_codes4(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, got)
+    got, ref = np.full((4, 403), np.nan), np.empty((400, 4))
+    _interp_codes4(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, got, 3)  # columns 3 ..
     _interp_samples(np.column_stack([block.values(c.name) for c in chans]), 200, u, ref)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    assert np.isnan(got[:, :3]).all()
+    np.testing.assert_allclose(got[:, 3:].T, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    gen = np.full((4, 403), np.nan)  # the general kernel: the same arithmetic
+    _interp_codes(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, gen, 3)
+    np.testing.assert_array_equal(gen, got)
 
 
 def test_changed_channel_scaling_is_an_error():
@@ -144,21 +148,26 @@ def test_fine_kernel_matches_numpy_reference():
     fs, first = 1e5, 40
     samples = rng.integers(-2**15, 2**15, (14000, 4)).astype(np.int16)  # raw codes, as the stage keeps them
     j0, j1 = 30, 10700
-    t, vals = np.zeros(j1 - j0 + 5), np.zeros((j1 - j0 + 5, 4))
+    t, vals = np.zeros(j1 - j0 + 5), np.zeros((4, j1 - j0 + 5))  # channel-major, as the fine store
     scale, offset = np.array([1.0, 2.0, 0.5, 1e-3]), np.array([0.0, 1.0, -2.0, 0.3])
-    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 5, t, vals, scale, offset)  # after a 5-row tail
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 5, t, vals, scale, offset)  # after 5 columns
     rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples, first, scale, offset)
     assert 0 < m == rt.shape[0]
     np.testing.assert_array_equal(t[5:5 + m], rt)
-    np.testing.assert_allclose(vals[5:5 + m], rv, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(vals[:, 5:5 + m].T, rv, rtol=0, atol=1e-12)
+    # three channels: the general kernel
+    v3 = np.zeros((3, j1 - j0 + 5))
+    assert _fine_kernel(th, tn, j0, j1, 0.1, fs, np.ascontiguousarray(samples[:, :3]), first, 5, t, v3,
+                        scale[:3], offset[:3]) == m
+    np.testing.assert_array_equal(v3[:, 5:5 + m], vals[:3, 5:5 + m])
     # samples ending early: only the covered leading points
-    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples[:3000], first, 0, np.zeros(j1 - j0), np.zeros((j1 - j0, 4)),
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples[:3000], first, 0, np.zeros(j1 - j0), np.zeros((4, j1 - j0)),
                      scale, offset)
     rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples[:3000], first, scale, offset)
     assert 0 < m == rt.shape[0] < 8000
     # samples starting after the first point's stencil: -1 (the caller raises)
     assert _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, 16000, 0, np.zeros(j1 - j0),
-                        np.zeros((j1 - j0, 4)), scale, offset) == -1
+                        np.zeros((4, j1 - j0)), scale, offset) == -1
     assert fine_reference(th, tn, j0, j1, 0.1, fs, samples, 16000) == -1
 
 
