@@ -11,6 +11,7 @@ see, and report, every gap.
 from __future__ import annotations
 
 from dataclasses import fields, replace
+from operator import attrgetter
 
 import numpy as np
 
@@ -40,14 +41,11 @@ def _continues(prev, block) -> bool:
 def _same_channels(a, b) -> bool:
     """Channel descriptions equal field by field (decoded blocks hold distinct objects;
     ``astuple`` would deep-copy every field)."""
-    return a is b or (len(a) == len(b) and all(x is y or _fields_of(x) == _fields_of(y) for x, y in zip(a, b)))
+    return a is b or (len(a) == len(b) and list(map(_fields_of, a)) == list(map(_fields_of, b)))
 
 
-def _fields_of(ch: AnalogChannel) -> tuple:
-    return tuple(getattr(ch, name) for name in _CHANNEL_FIELDS)
-
-
-_CHANNEL_FIELDS = tuple(f.name for f in fields(AnalogChannel))
+#: The fields of a channel description as a tuple (a C-level getter: this runs per block).
+_fields_of = attrgetter(*(f.name for f in fields(AnalogChannel)))
 
 
 def coalesce(blocks, span_s: float = 5.0):

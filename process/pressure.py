@@ -16,8 +16,9 @@ Two grids are produced:
   for Pmax, its angle, IMEP and heat release. At 100 kS/s and 1000 rpm the ADC takes a
   sample every 0.06 deg, so the fine grid keeps the signal content (only white noise
   above 5 cycles/deg folds, its variance is unchanged).
-* the **grid** (default 1 deg), the fine grid low-passed by a zero-phase windowed-sinc
-  FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist, 0.8 by default = 0.4
+* the **grid** (default 1 deg), the cylinder channels of the fine grid (the manifold is
+  only needed at the intake BDCs, for pegging, on the fine grid) low-passed by a
+  zero-phase windowed-sinc FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist, 0.8 by default = 0.4
   cycles/deg = 2.4 kHz at 1000 rpm, 4.8 kHz at 2000 rpm) and decimated. The cut-off is
   an order (angle-domain) cut-off, well above the ~1 kHz below which method.md warns
   that Pmax and its location visibly change; the measured effect is in
@@ -301,6 +302,43 @@ def _fir_decimate(x, h, ratio, start, n_out, out):
 
 
 @numba.njit(cache=True)
+def _fir_decimate3(x, h, ratio, start, n_out, out):
+    """:func:`_fir_decimate` of the first 3 rows of ``x`` (the same sums in the same order).
+
+    Two outputs of the three channels at a time (six independent accumulator chains),
+    with unsigned indices (no negative-index wraparound code in the inner loop).
+    """
+    nt = h.shape[0]
+    x0, x1, x2 = x[0], x[1], x[2]
+    d = np.uint64(ratio)
+    m = 0
+    while m < n_out:
+        pair = m + 1 < n_out
+        i0 = np.uint64(start + m * ratio)
+        i1 = i0 + d if pair else i0  # (a lone last output: computed twice)
+        a0 = a1 = a2 = 0.0
+        c0 = c1 = c2 = 0.0
+        for k in range(nt):
+            hk = h[k]
+            i = i0 + np.uint64(k)
+            j = i1 + np.uint64(k)
+            a0 += hk * x0[i]
+            a1 += hk * x1[i]
+            a2 += hk * x2[i]
+            c0 += hk * x0[j]
+            c1 += hk * x1[j]
+            c2 += hk * x2[j]
+        out[0, m] = a0
+        out[1, m] = a1
+        out[2, m] = a2
+        if pair:
+            out[0, m + 1] = c0
+            out[1, m + 1] = c1
+            out[2, m + 1] = c2
+        m += 2
+
+
+@numba.njit(cache=True)
 def _fir_decimate4(x, h, ratio, start, n_out, out):
     """:func:`_fir_decimate` for exactly 4 channels (the same sums in the same order).
 
@@ -549,13 +587,14 @@ def _produce_grid(state: PressureState):
     if m1 < m0:
         return state, None
     n_out = m1 - m0 + 1
-    store = state.fine_store
-    out = np.empty((store.shape[0], n_out))
-    (_fir_decimate4 if store.shape[0] == 4 else _fir_decimate)(
-        store, state.fir, ratio, m0 * ratio - half - state.fine_store_first, n_out, out)
+    n_cyl = len(cfg.cylinder_channels)  # the manifold is only used at the intake BDCs (fine grid)
+    cyl = state.fine_store[:n_cyl]
+    out = np.empty((n_cyl, n_out))
+    kernel = _fir_decimate3 if n_cyl == 3 else _fir_decimate4 if n_cyl == 4 else _fir_decimate
+    kernel(cyl, state.fir, ratio, m0 * ratio - half - state.fine_store_first, n_out, out)
     c0 = m0 * ratio - state.fine_store_first
     t = state.fine_store_t[c0:c0 + (n_out - 1) * ratio + 1:ratio].copy()
-    return evolve(state, next_grid=m1 + 1), AngleTrace(m0, cfg.grid_step_deg, t, out.T, cfg.channels)
+    return evolve(state, next_grid=m1 + 1), AngleTrace(m0, cfg.grid_step_deg, t, out.T, tuple(cfg.cylinder_channels))
 
 
 def fine_store_view(state: PressureState) -> FineStore | None:

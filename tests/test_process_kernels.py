@@ -9,12 +9,13 @@ from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
 from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate, _fir_decimate4,
+from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate, _fir_decimate3,
+                                         _fir_decimate4,
                                          _interp_codes, _interp_codes4, _interp_samples, grid_fir, pressure_init, pressure_step)
 from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
 
 
-def test_fir_decimate4_matches_numpy_convolution_and_general_kernel():
+def test_fir_decimate3_and_4_match_numpy_convolution_and_general_kernel():
     rng = np.random.default_rng(5)
     x = rng.standard_normal((4, 900))  # channel-major, as the fine store
     h = grid_fir(PressureConfig())
@@ -24,6 +25,9 @@ def test_fir_decimate4_matches_numpy_convolution_and_general_kernel():
         _fir_decimate4(x, h, ratio, start, n_out, out4)
         _fir_decimate(x, h, ratio, start, n_out, out)
         np.testing.assert_array_equal(out4, out)  # the same sums in the same order
+        out3 = np.empty((3, n_out))
+        _fir_decimate3(x[:3], h, ratio, start, n_out, out3)  # (the cylinder rows of the store)
+        np.testing.assert_array_equal(out3, out[:3])
         for c in range(4):
             full = np.convolve(x[c], h[::-1], mode="valid")
             np.testing.assert_allclose(out4[c], full[start::ratio][:n_out], atol=1e-12)
