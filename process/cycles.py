@@ -573,6 +573,14 @@ def _merge_owner(theta, base, tdc, half, p_cyl, owner, p_out):
         p_out[j] = p_cyl[j, o]
 
 
+@numba.njit(cache=True)
+def _merge_owner_rows(theta, base, tdc, half, p_cyl, owner, p_out):
+    """:func:`_merge_owner` of every row: ``theta`` (n_win, n), ``base`` (n_win,),
+    ``p_cyl`` (n_win, n, n_cyl)."""
+    for w in range(theta.shape[0]):
+        _merge_owner(theta[w], base[w], tdc, half, p_cyl[w], owner[w], p_out[w])
+
+
 def merge_owner_reference(theta, base, tdc, half, p_cyl):
     """Plain-NumPy reference of :func:`_merge_owner`: (owner, p)."""
     local = np.mod(theta[:, None] - base - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
@@ -603,17 +611,21 @@ def _engine_cycles(state: CyclesState, knots: dict, ks: list):
                 reasons[w] = _window_reason(c, al[w], al[w] + CYCLE_DEG - s, bad[w], ia[w], shift, s,
                                             vals[w:w + nkn])
     tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
-    res = []
-    for w, k in enumerate(ks):
-        if reasons[w] is not None:
-            res.append(reasons[w])
-            continue
-        theta = (ia[w] + shift + np.arange(rows)) * s  # (the same grid index for every cylinder)
-        owner = np.empty(rows, np.int64)
-        p = np.empty(rows)
-        _merge_owner(theta, CYCLE_DEG * k, tdc, half, p_cyl[w], owner, p)
+    good = [w for w in range(len(ks)) if reasons[w] is None]
+    if not good:
+        return reasons
+    # all produced cycles at once: (the same grid index for every cylinder)
+    theta = (np.array([ia[w] for w in good])[:, None] + shift + np.arange(rows)[None, :]) * s
+    base = CYCLE_DEG * np.array([ks[w] for w in good], dtype=np.float64)
+    sel = p_cyl[good] if len(good) < len(ks) else p_cyl
+    owner = np.empty(theta.shape, np.int64)
+    p = np.empty(theta.shape)
+    _merge_owner_rows(theta, base, tdc, half, sel, owner, p)
+    owner += 1
+    res = list(reasons)
+    for i, w in enumerate(good):
         r0 = ia[w] - grid.store_first
-        res.append(EngineCycle(k, theta, grid.store_t[r0:r0 + rows], p, owner + 1, p_cyl[w]))
+        res[w] = EngineCycle(ks[w], theta[i], grid.store_t[r0:r0 + rows], p[i], owner[i], sel[i])
     return res
 
 

@@ -221,9 +221,11 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, s
     ia = int(np.ceil((search_lo - theta0) / step - 1e-6))
     ib = int(np.ceil((search_hi - theta0) / step - 1e-6))
     best = np.uint64(ia)
-    for j in range(np.uint64(ia), np.uint64(ib)):
-        if p_bar[j] > p_bar[best]:
-            best = j
+    best_v = p_bar[best]
+    for j in range(np.uint64(ia), np.uint64(ib)):  # the first maximum (the best value kept in a register)
+        v = p_bar[j]
+        if v > best_v:
+            best, best_v = j, v
     i = int(best)
     h = max(1, int(np.round(half_width / step)))
     lo, hi = max(i - h, 0), min(i + h + 1, n)

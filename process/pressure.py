@@ -506,6 +506,10 @@ def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=
     return t[:m], vals
 
 
+#: Least number of columns of a new fine store (a store rolls over only every few seconds of data).
+_MIN_STORE_COLUMNS = 1 << 19
+
+
 def _fine_room(state: PressureState, j0: int, j1: int, n_ch: int) -> PressureState:
     """State whose fine store can take points ``j0 .. j1 - 1`` in place.
 
@@ -522,7 +526,7 @@ def _fine_room(state: PressureState, j0: int, j1: int, n_ch: int) -> PressureSta
     keep_from = max(first, end - max(int(round(cfg.fine_keep_deg / cfg.fine_step_deg)), state.fir.shape[0])) \
         if continues else j0
     live = j0 - keep_from
-    cap = max(2 * (j1 - keep_from), 1 << 19)
+    cap = max(2 * (j1 - keep_from), _MIN_STORE_COLUMNS)
     new, new_t = np.empty((n_ch, cap)), np.empty(cap)
     if live:
         r = keep_from - state.fine_store_first

@@ -201,6 +201,86 @@ def test_chunk_size_invariance_bit_exact(split_seed):
         np.testing.assert_array_equal(ta, tb)
 
 
+def test_fine_store_rolls_over_and_branches_without_changing_earlier_outputs(monkeypatch):
+    """The append-only fine store: small stores roll over often (keeping ``fine_keep_deg``),
+    a state stepped twice (branching) never alters what the other branch returned, and
+    the results equal those of one large store."""
+    import crankpress.process.pressure as pr
+    blocks, _ = recording(0)
+    cal = calibration()
+    ref_fine, ref_grid = run_pressure(blocks, cal)
+    monkeypatch.setattr(pr, "_MIN_STORE_COLUMNS", 5000)
+    cfg = PressureConfig(fine_keep_deg=400.0)
+    fine, grid = run_pressure(split_blocks(blocks, 5), cal, cfg)
+    for a, b in ((ref_fine, fine), (ref_grid, grid)):
+        fa, _, va, ta = _concat(a)
+        fb, _, vb, tb = _concat(b)
+        assert fa == fb
+        np.testing.assert_array_equal(va, vb)
+        np.testing.assert_array_equal(ta, tb)
+    # branching: step one state with two different next blocks, in both orders
+    ps, es, rs = pressure_init(cal, cfg), EdgeState(), RevolutionState()
+    stores, items = [], []
+    for b in split_blocks(blocks, 6):
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+        else:
+            item = b
+        items.append(item)
+    half = len(items) // 2
+    for item in items[:half]:
+        ps, out = pressure_step(ps, item)
+        if out.fine_store is not None and not any(out.fine_store.store is x for x in stores):
+            stores.append(out.fine_store.store)
+    assert len(stores) >= 3  # it rolled over
+    branch_a, branch_b = [], []
+    pa = pb = ps
+    for item in items[half:]:
+        pa, oa = pressure_step(pa, item)
+        branch_a.append([(t.first_index, t.values_bar.copy(), t) for t in oa.fine])
+    for item in items[half:]:
+        pb, ob = pressure_step(pb, item)  # the same inputs again from the same state
+        branch_b.append([(t.first_index, t.values_bar.copy(), t) for t in ob.fine])
+    for ra, rb in zip(branch_a, branch_b):
+        for (ia, va, ta), (ib, vb, tb) in zip(ra, rb):
+            assert ia == ib
+            np.testing.assert_array_equal(va, vb)
+            np.testing.assert_array_equal(ta.values_bar, va)  # branch a's output is unchanged by b
+
+
+def test_cycle_stage_refers_to_the_fine_store_and_equals_copying():
+    """The cycle stage adopts the pressure stage's fine store (no copy) and produces the
+    same cycles as when it copies the traces."""
+    from dataclasses import replace
+
+    from crankpress.process.cycles import cycles_init, cycles_step
+    blocks, _ = recording(0)
+    ps, es, rs = pressure_init(calibration()), EdgeState(), RevolutionState()
+    ca = cb = cycles_init()
+    got_a, got_b, adopted = [], [], 0
+    for b in blocks:
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+        elif isinstance(b, AnalogBlock):
+            item = b
+        else:
+            continue
+        ps, out = pressure_step(ps, item)
+        if not out.fine:
+            continue
+        ca, oa = cycles_step(ca, out)
+        cb, ob = cycles_step(cb, replace(out, fine_store=None))
+        adopted += ca.fine.store is out.fine_store.store
+        got_a += [(c.cycle, c.cylinder, c.p_bar, c.t_firing_tdc_s) for c in oa.cylinder_cycles]
+        got_b += [(c.cycle, c.cylinder, c.p_bar, c.t_firing_tdc_s) for c in ob.cylinder_cycles]
+    assert adopted > 10 and len(got_a) == len(got_b) > 20
+    for a, b in zip(got_a, got_b):
+        assert a[:2] == b[:2] and a[3] == b[3]
+        np.testing.assert_array_equal(a[2], b[2])
+
+
 def test_missing_channel_is_named():
     blocks, _ = recording(0)
     ana = next(b for b in blocks if isinstance(b, AnalogBlock))

@@ -222,6 +222,15 @@ def test_merge_owner_matches_numpy():
         np.testing.assert_array_equal(owner, ro)
         np.testing.assert_array_equal(p, rp)
         assert set(owner) == {0, 1, 2}
+    from crankpress.process.cycles import _merge_owner_rows  # many windows in one call
+    theta = 720.0 * np.arange(3)[:, None] - 120.0 + np.arange(720)[None, :]
+    p_cyl = rng.standard_normal((3, 720, 3))
+    owner, p = np.empty((3, 720), np.int64), np.empty((3, 720))
+    _merge_owner_rows(theta, 720.0 * np.arange(3.0), np.array([0.0, 240.0, 480.0]), 120.0, p_cyl, owner, p)
+    for w in range(3):
+        ro, rp = merge_owner_reference(theta[w], 720.0 * w, np.array([0.0, 240.0, 480.0]), 120.0, p_cyl[w])
+        np.testing.assert_array_equal(owner[w], ro)
+        np.testing.assert_array_equal(p[w], rp)
 
 
 def test_cycles_buffer_appends_keep_earlier_states_unchanged():
