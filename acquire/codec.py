@@ -9,6 +9,7 @@ trip is bit-exact and costs next to nothing at test-bed data rates.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -103,36 +104,58 @@ def encode(block) -> bytes:
     return msg.SerializeToString(deterministic=True)
 
 
+def _plan(name: str) -> tuple:
+    """How to build the block of message ``name``: its class and, per field kept by the
+    class, (field name, kind, detail) - worked out once per message type."""
+    plan = _PLANS.get(name)
+    if plan is None:
+        cls = BLOCK_CLASSES[name]
+        keep = {f.name for f in dataclasses.fields(cls)}
+        steps = []
+        for field_name, kind in MESSAGES[name]:
+            if field_name not in keep:
+                continue
+            if kind.startswith("array:"):
+                steps.append((field_name, "array", np.dtype(kind[6:])))
+            elif kind.startswith("repeated:"):
+                steps.append((field_name, "keyvalue" if kind[9:] == "KeyValue" else "repeated", kind[9:]))
+            elif kind == "enum:CounterKind":
+                steps.append((field_name, "enum", B.CounterKind))
+            else:
+                steps.append((field_name, "plain", None))
+        plan = _PLANS[name] = (cls, tuple(steps))
+    return plan
+
+
+_PLANS: dict = {}
+
+
 def _unfill(msg, name: str):
-    cls = BLOCK_CLASSES[name]
+    cls, steps = _plan(name)
     kwargs = {}
-    for field_name, kind in MESSAGES[name]:
+    for field_name, how, detail in steps:
         value = getattr(msg, field_name)
-        if kind.startswith("array:"):
-            expected = np.dtype(kind[6:])
-            if value.dtype != expected.str:
+        if how == "plain":
+            kwargs[field_name] = value
+        elif how == "array":
+            if value.dtype != detail.str:
                 raise CodecError(
-                    f"{name}.{field_name}: expected dtype {expected.str}, got {value.dtype!r}"
+                    f"{name}.{field_name}: expected dtype {detail.str}, got {value.dtype!r}"
                 )
             shape = tuple(value.shape)
-            count = int(np.prod(shape)) if shape else 0
-            if count * expected.itemsize != len(value.data):
+            data = value.data
+            if (math.prod(shape) if shape else 0) * detail.itemsize != len(data):
                 raise CodecError(
-                    f"{name}.{field_name}: {len(value.data)} bytes do not hold shape {shape}"
+                    f"{name}.{field_name}: {len(data)} bytes do not hold shape {shape}"
                 )
-            kwargs[field_name] = np.frombuffer(value.data, dtype=expected).reshape(shape)
-        elif kind.startswith("repeated:"):
-            sub_name = kind[9:]
-            if sub_name == "KeyValue":
-                kwargs[field_name] = {kv.key: kv.value for kv in value}
-            else:
-                kwargs[field_name] = tuple(_unfill(item, sub_name) for item in value)
-        elif kind == "enum:CounterKind":
-            kwargs[field_name] = B.CounterKind(value)
+            kwargs[field_name] = np.frombuffer(data, dtype=detail).reshape(shape)
+        elif how == "repeated":
+            kwargs[field_name] = tuple(_unfill(item, detail) for item in value)
+        elif how == "keyvalue":
+            kwargs[field_name] = {kv.key: kv.value for kv in value}
         else:
-            kwargs[field_name] = value
-    field_names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in kwargs.items() if k in field_names})
+            kwargs[field_name] = detail(value)
+    return cls(**kwargs)
 
 
 def decode(name: str, data: bytes):
