@@ -33,8 +33,8 @@ def _merge_analog(run: list) -> AnalogBlock:
 def _continues(prev, block) -> bool:
     if isinstance(block, CounterBlock):
         return (prev.channel == block.channel and prev.kind == block.kind and prev.bits == block.bits
-                and prev.first_edge + len(prev) == block.first_edge)
-    return (prev.sample_rate_hz == block.sample_rate_hz and prev.first_sample + len(prev) == block.first_sample
+                and prev.first_edge + prev.ticks.shape[0] == block.first_edge)
+    return (prev.sample_rate_hz == block.sample_rate_hz and prev.first_sample + prev.codes.shape[0] == block.first_sample
             and _same_channels(prev.channels, block.channels))
 
 
@@ -62,28 +62,31 @@ def coalesce(blocks, span_s: float = 5.0):
     def flush():
         for key in order:
             run = runs[key]
-            yield _merge_counters(run) if isinstance(run[0], CounterBlock) else _merge_analog(run)
+            yield _merge_counters(run) if key is not None else _merge_analog(run)
         runs.clear()
         order.clear()
 
     for block in blocks:
-        if isinstance(block, (CounterBlock, AnalogBlock)):
-            key = ("c", block.channel) if isinstance(block, CounterBlock) else ("a",)
-            run = runs.get(key)
-            if run is not None and not _continues(run[-1], block):
-                yield from flush()
-                run = None
-            if t0 is not None and block.time_s - t0 >= span_s:
-                yield from flush()
-                run = None
-                t0 = None
-            if run is None:
-                runs[key] = [block]
-                order.append(key)
-            else:
-                run.append(block)
-            if t0 is None:
-                t0 = block.time_s
+        if isinstance(block, CounterBlock):
+            key = block.channel
+        elif isinstance(block, AnalogBlock):
+            key = None  # the ADC
         else:
             yield block
+            continue
+        run = runs.get(key)
+        if run is not None and not _continues(run[-1], block):
+            yield from flush()
+            run = None
+        if t0 is not None and block.time_s - t0 >= span_s:
+            yield from flush()
+            run = None
+            t0 = None
+        if run is None:
+            runs[key] = [block]
+            order.append(key)
+        else:
+            run.append(block)
+        if t0 is None:
+            t0 = block.time_s
     yield from flush()

@@ -17,6 +17,7 @@ how the input is split into blocks. Latency: up to ``segment + lookahead`` sampl
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,11 @@ ORDER_FILTER_POLES, ORDER_FILTER_STOP_DB, ORDER_FILTER_CUTOFF_ORDER = 8, 30.0, 1
 def order_filter_sos(samples_per_rev: int, cutoff_order: float = ORDER_FILTER_CUTOFF_ORDER,
                      poles: int = ORDER_FILTER_POLES, stop_db: float = ORDER_FILTER_STOP_DB) -> np.ndarray:
     """SOS coefficients of the order filter for a grid of ``samples_per_rev`` per revolution."""
+    return _order_filter_sos(int(samples_per_rev), float(cutoff_order), int(poles), float(stop_db)).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _order_filter_sos(samples_per_rev: int, cutoff_order: float, poles: int, stop_db: float) -> np.ndarray:
     wn = cutoff_order / (samples_per_rev / 2.0)
     if not 0 < wn < 1:
         raise ValueError(f"cut-off order {cutoff_order} needs more than {2 * cutoff_order:g} samples per revolution")
@@ -73,10 +79,19 @@ def zero_phase_init(sos: np.ndarray, lookahead: int | None = None, segment: int 
                     tol: float = 1e-9) -> ZeroPhaseState:
     """A fresh streaming state; ``lookahead`` defaults to :func:`lookahead_for` (sos, tol)."""
     sos = np.ascontiguousarray(sos, dtype=np.float64)
-    lookahead = lookahead_for(sos, tol) if lookahead is None else int(lookahead)
+    zi_unit, auto_lookahead = _filter_constants(sos.tobytes(), sos.shape, tol)
+    lookahead = auto_lookahead if lookahead is None else int(lookahead)
     segment = lookahead if segment is None else int(segment)
-    zi_unit = np.ascontiguousarray(scipy.signal.sosfilt_zi(sos))
     return ZeroPhaseState(sos, zi_unit, lookahead, segment)
+
+
+@functools.lru_cache(maxsize=32)
+def _filter_constants(sos_bytes: bytes, shape: tuple, tol: float) -> tuple:
+    """(``sosfilt_zi``, :func:`lookahead_for`) of a filter, computed once per filter (read-only)."""
+    sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(shape).copy()
+    zi_unit = np.ascontiguousarray(scipy.signal.sosfilt_zi(sos))
+    zi_unit.setflags(write=False)
+    return zi_unit, lookahead_for(sos, tol)
 
 
 def zero_phase_step(state: ZeroPhaseState, x: np.ndarray) -> tuple[ZeroPhaseState, np.ndarray]:

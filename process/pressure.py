@@ -40,6 +40,7 @@ same arithmetic, so the output does not depend on how the input was split (bit-e
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -120,14 +121,18 @@ class PressureConfig:
 
 def grid_fir(cfg: PressureConfig) -> np.ndarray:
     """Taps of the anti-alias FIR on the fine grid (odd length, unit DC gain)."""
-    ratio = cfg.ratio
-    n = 2 * cfg.fir_half_width * ratio + 1
+    return _grid_fir(cfg.ratio, cfg.fir_half_width, cfg.grid_cutoff, cfg.kaiser_beta).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _grid_fir(ratio: int, half_width: int, grid_cutoff: float, kaiser_beta: float) -> np.ndarray:
+    n = 2 * half_width * ratio + 1
     if ratio == 1:
         h = np.zeros(n)
         h[n // 2] = 1.0
         return h
-    cutoff = cfg.grid_cutoff / ratio  # fraction of the fine grid's Nyquist
-    h = scipy.signal.firwin(n, cutoff, window=("kaiser", cfg.kaiser_beta))
+    cutoff = grid_cutoff / ratio  # fraction of the fine grid's Nyquist
+    h = scipy.signal.firwin(n, cutoff, window=("kaiser", kaiser_beta))
     return h / h.sum()
 
 
