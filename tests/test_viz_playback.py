@@ -58,3 +58,48 @@ def test_view_rejects_non_rrd_output(recording, tmp_path):
 def test_view_connect_to_closed_port_fails_cleanly(recording, capsys):
     code = main(["view", str(recording), "--viewer", "connect", "rerun+http://127.0.0.1:9/proxy"])
     assert code == 2 and "no viewer is listening" in capsys.readouterr().err
+
+
+def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
+    """The raw encoder goes on the crank-angle timeline in the convention frame that the
+    processing found (here trigger = gas-exchange TDC, 360 deg), also for a file without
+    the simulator's ``trigger_angle_deg``, and for a processed file."""
+    import pyarrow as pa
+
+    from crankpress.viz import paths as P
+
+    class Untold(SimTestBed):  # a recording that does not carry the truth phase
+        def metadata(self):
+            meta = dict(super().metadata())
+            meta.pop("trigger_angle_deg")
+            return meta
+
+    bed = Untold(cycles=3, seed=3)
+    assert SimTestBed(cycles=3, seed=3).metadata()["trigger_angle_deg"] == 360.0
+    src = tmp_path / "untold.mcap"
+    record(bed, src, progress=False)
+    assert "trigger_angle_deg" not in open_recording(src).metadata
+    # a file holding raw and derived topics (the phase then comes from its derived kinematics)
+    from crankpress.acquire.recorder import Recorder
+    from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    rec = open_recording(src)
+    raw = [b for _, _, b in rec.iter_messages()]
+    both = tmp_path / "untold_both.mcap"
+    with Recorder(both, rec.metadata, {}) as out:
+        for b in raw:
+            out.write(b)
+        for d in process_blocks_live(iter(raw), PipelineConfig.from_metadata(rec.metadata)):
+            out.write(d)
+
+    def first_raw_angle(rrd):
+        angles = []
+        for chunk in RrdReader(rrd).stream():
+            if chunk.entity_path == P.raw_encoder_period("deg") and not chunk.is_static:
+                col = chunk.to_record_batch().column(P.CRANK_ANGLE)
+                angles += col.cast(pa.int64()).to_pylist() if pa.types.is_duration(col.type) else col.to_pylist()
+        return min(angles)
+
+    for path in (src, both):
+        out = tmp_path / (path.stem + ".rrd")
+        assert main(["view", str(path), "-o", str(out), "--adc-stride", "50"]) == 0
+        assert first_raw_angle(out) == 361  # the first period ends at edge 1 after the trigger

@@ -28,6 +28,7 @@ from .stream import ViewerSpec, open_viewer
 
 DERIVED_PREFIX = "/derived/"
 TRUTH_PREFIX = "/truth/"
+RAW_PREFIX = "/raw/"
 DERIVED_TYPES = (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics)
 
 
@@ -55,6 +56,27 @@ def _tee(blocks, listen, summary):
         listen(block)
         summary.blocks += 1
         yield block
+
+
+def _trigger_frame_deg(recording, from_file: bool, live, config) -> float | None:
+    """Convention-frame angle of the start trigger (0 or 360 deg), as the processing found
+    it: from the file's first derived kinematics block, or by running the pipeline over
+    the start of the raw data until it has decided the firing TDC; ``None`` if neither
+    says. (Never from the simulator's ``trigger_angle_deg``: that is truth.)"""
+    if from_file:
+        for _, _, block in recording.iter_messages(["/derived/kinematics"]):
+            return float(block.frame_offset_deg)
+        return None
+    if live is None:
+        return None
+    raw = (b for t, _, b in recording.iter_messages() if t.startswith(RAW_PREFIX))
+    try:
+        for block in live(raw, config):
+            if type(block).__name__ == "Kinematics":
+                return float(block.frame_offset_deg)
+    except Exception:  # noqa: BLE001 - the main pass reports what the pipeline cannot do
+        return None
+    return None
 
 
 def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = False, adc_stride: int = 1,
@@ -90,10 +112,16 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
     if live is None and not has_derived:
         summary.notes.append("processing pipeline not available yet (crankpress.process.pipeline."
                              "process_blocks_live): raw topics only")
+    config = (_optional("crankpress.process.pipeline", "PipelineConfig").from_metadata(
+        recording.metadata, calibration=calibration) if run_pipeline else None)
+    trigger = _trigger_frame_deg(recording, has_derived and not run_pipeline, live if run_pipeline else None, config)
+    if trigger is None:
+        trigger = 0.0
+        summary.notes.append("firing TDC unknown (no derived kinematics): the raw encoder's crank angle "
+                             "is in the trigger frame (0 = the start trigger)")
     bp = build_blueprint(model=model is not None, training=False, raw=True)
     viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
     with viewer:
-        trigger = float(recording.metadata.get("trigger_angle_deg", 0.0) or 0.0)
         listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
                                                          trigger_angle_deg=trigger))
         extra = {"processing": "crankpress pipeline (this run)" if run_pipeline else
@@ -106,8 +134,6 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
         blocks = (b for _, _, b in recording.iter_messages(wanted))
         derived = []
         if run_pipeline:
-            config = _optional("crankpress.process.pipeline", "PipelineConfig").from_metadata(
-                recording.metadata, calibration=calibration)
             for block in live(_tee(blocks, listen, summary), config):
                 listen(block)
                 derived.append(block)
