@@ -1,1 +1,2 @@
-"""crankpress.process: not yet implemented (see the open issues)."""
+"""crankpress.process: encoder calibration, crank kinematics, pressure on crank angle, pegging,
+cycle metrics - streaming numba stages, the same live and offline (see docs/processing.md)."""

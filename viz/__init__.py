@@ -1,1 +1,1 @@
-"""crankpress.viz: not yet implemented (see the open issues)."""
+"""crankpress.viz: Rerun logging of recordings, processing and training; playback (see docs/viewer.md)."""

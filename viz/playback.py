@@ -2,20 +2,16 @@
 
 ``crankpress view FILE.mcap [--model MODEL] [-o FILE.rrd]`` ends up in :func:`view_recording`.
 
-Two hooks join other stages when they land (marked ``HOOK`` below):
-
-* processing: ``crankpress.process.pipeline.process_blocks_live(blocks, config)`` (config
-  ``PipelineConfig.from_metadata(metadata, calibration=...)``) consumes raw blocks lazily
-  and yields derived blocks (Kinematics,
-  CylinderPressure, MergedPressure, CycleMetrics). Used when the file has no
-  ``/derived/...`` topics of its own (or ``reprocess=True``).
-* model: ``crankpress.model.predict.reconstruct(model_path, derived_blocks)``, expected to
-  return a dict with the arguments of :func:`~crankpress.viz.log_model.log_reconstruction`.
+Processing: when the file has no ``/derived/...`` topics of its own (or ``reprocess=True``)
+the raw blocks go through :func:`crankpress.process.pipeline.process_blocks_live` as they
+are logged, and its derived blocks are logged too. Model: ``--model`` adds the
+reconstruction of :func:`crankpress.model.predict.reconstruct`. Both are imported only
+when used (numba compilation is not paid by a raw-only playback).
 """
 
 from __future__ import annotations
 
-import importlib
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,19 +39,15 @@ class PlaybackSummary:
     viewer_errors: list = field(default_factory=list)
 
 
-def _optional(module: str, name: str):
-    """``module.name`` if it exists yet, else ``None``."""
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError):
-        return None
-
-
 def _tee(blocks, listen, summary):
     for block in blocks:
         listen(block)
         summary.blocks += 1
         yield block
+
+
+#: How much of a raw recording the pipeline runs over, at most, to find the firing TDC for playback, s.
+_PHASE_SEARCH_S = 10.0
 
 
 def _trigger_frame_deg(recording, from_file: bool, live, config) -> float | None:
@@ -70,6 +62,7 @@ def _trigger_frame_deg(recording, from_file: bool, live, config) -> float | None
     if live is None:
         return None
     raw = (b for t, _, b in recording.iter_messages() if t.startswith(RAW_PREFIX))
+    raw = itertools.takewhile(lambda b: getattr(b, "time_s", 0.0) <= _PHASE_SEARCH_S, raw)  # found in ~2 revolutions
     try:
         for block in live(raw, config):
             if type(block).__name__ == "Kinematics":
@@ -104,17 +97,15 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
     recording = open_recording(path)
     topics = [t.topic for t in recording.topics()]
     has_derived = any(t.startswith(DERIVED_PREFIX) for t in topics)
-    live = _optional("crankpress.process.pipeline", "process_blocks_live")  # HOOK: processing
-    run_pipeline = live is not None and (reprocess or not has_derived)
+    run_pipeline = reprocess or not has_derived
     wanted = [t for t in topics if (include_truth or not t.startswith(TRUTH_PREFIX))
               and not (run_pipeline and t.startswith(DERIVED_PREFIX))]
     summary = PlaybackSummary(topics=wanted, processed=run_pipeline)
-    if live is None and not has_derived:
-        summary.notes.append("processing pipeline not available yet (crankpress.process.pipeline."
-                             "process_blocks_live): raw topics only")
-    config = (_optional("crankpress.process.pipeline", "PipelineConfig").from_metadata(
-        recording.metadata, calibration=calibration) if run_pipeline else None)
-    trigger = _trigger_frame_deg(recording, has_derived and not run_pipeline, live if run_pipeline else None, config)
+    live = config = None
+    if run_pipeline:
+        from ..process.pipeline import PipelineConfig, process_blocks_live as live
+        config = PipelineConfig.from_metadata(recording.metadata, calibration=calibration)
+    trigger = _trigger_frame_deg(recording, not run_pipeline, live, config)
     if trigger is None:
         trigger = 0.0
         summary.notes.append("firing TDC unknown (no derived kinematics): the raw encoder's crank angle "
@@ -142,11 +133,7 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
                 if model is not None and isinstance(block, DERIVED_TYPES):
                     derived.append(block)
         if model is not None:
-            reconstruct = _optional("crankpress.model.predict", "reconstruct")  # HOOK: model
-            if reconstruct is None:
-                summary.notes.append("model reconstruction not available yet (crankpress.model.predict."
-                                     "reconstruct): --model ignored")
-            else:
-                viewer.call(log_reconstruction, **reconstruct(model, derived))
+            from ..model.predict import reconstruct
+            viewer.call(log_reconstruction, **reconstruct(model, derived))
     summary.viewer_errors = list(viewer.errors)
     return summary
