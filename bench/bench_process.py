@@ -10,7 +10,7 @@ Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 k
 
 Prints the real-time factor of (b), the ratio (b)/(a) (acceptance: >= 100x real time and
 <= 2x), and the split of the processing time over the stages (from a separate,
-instrumented run over the blocks in memory).
+instrumented run over the ~2 s runs in memory).
 
     python bench/bench_process.py [--cycles 400] [--repeat 3]
 """
@@ -117,7 +117,7 @@ def main() -> None:
         t_full = median_time(lambda: read_and_process(path, cfg), args.repeat)
         t_mem = median_time(lambda: list(P.process_blocks_live(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
         t_live = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
-        _, split = stage_split(blocks, cfg)
+        _, split = stage_split(list(coalesce(blocks, COALESCE_S)), cfg)
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
@@ -125,7 +125,8 @@ def main() -> None:
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
     print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")
-    print("stage split (s, one instrumented in-memory run; _cycle_outputs includes cycle_metrics_array):")
+    print("stage split (s, one instrumented in-memory run over the ~2 s runs; _cycle_outputs includes "
+          "cycle_metrics_array):")
     for name in STAGES:
         print(f"    {name:18s} {split.get(name, 0.0):7.3f}")
     ok = duration / t_full >= 100.0 and t_full / t_read <= 2.0
