@@ -18,11 +18,14 @@ Two grids are produced:
   above 5 cycles/deg folds, its variance is unchanged).
 * the **grid** (default 1 deg), the cylinder channels of the fine grid (the manifold is
   only needed at the intake BDCs, for pegging, on the fine grid) low-passed by a
-  zero-phase windowed-sinc FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist, 0.8 by default = 0.4
-  cycles/deg = 2.4 kHz at 1000 rpm, 4.8 kHz at 2000 rpm) and decimated. The cut-off is
-  an order (angle-domain) cut-off, well above the ~1 kHz below which method.md warns
-  that Pmax and its location visibly change; the measured effect is in
-  docs/processing-pressure.md.
+  zero-phase windowed-sinc FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist,
+  0.8 by default = 0.4 cycles/deg = 2.4 kHz at 1000 rpm, 4.8 kHz at 2000 rpm) and
+  decimated. The cut-off is an order (angle-domain) cut-off, well above the ~1 kHz
+  below which method.md warns that Pmax and its location visibly change; the measured
+  effect is in docs/processing-pressure.md.
+
+The fine grid is written into an append-only channel-major store (:class:`FineStore`,
+``PressureOut.fine_store``) that the cycle stage refers to instead of copying.
 
 Angles are in the *trigger frame* (0 = the trigger TDC); :mod:`.cycles` finds the
 firing TDC and moves to the convention frame. A flagged revolution breaks the node map:
@@ -230,7 +233,7 @@ def pressure_init(calibration: EncoderCalibration | None = None,
 
 
 _SIXTH = 1.0 / 6.0
-_U1, _U2, _U3, _U4 = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+_U1, _U2 = np.uint64(1), np.uint64(2)
 
 
 @numba.njit(cache=True)
