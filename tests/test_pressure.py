@@ -31,19 +31,23 @@ def recording(seed=0, cycles=12, speed_rpm=1000.0, load_nm=10.0):
     return tuple(tb.blocks()), tb.metadata()
 
 
-def run_pressure(blocks, cal, config=None):
-    """Feed counter and analogue blocks; return (fine, grid) as concatenated arrays."""
-    ps = pressure_init(cal, config)
+def pressure_items(blocks):
+    """The pressure stage's inputs: analogue blocks, and counter blocks through edges and revolutions."""
     es, rs = EdgeState(), RevolutionState()
-    fine, grid = [], []
     for b in blocks:
         if isinstance(b, CounterBlock):
             es, e = edges_step(es, b)
             rs, item = revolutions_step(rs, e)
+            yield item
         elif isinstance(b, AnalogBlock):
-            item = b
-        else:
-            continue
+            yield b
+
+
+def run_pressure(blocks, cal, config=None):
+    """Feed counter and analogue blocks; return (fine, grid) as concatenated arrays."""
+    ps = pressure_init(cal, config)
+    fine, grid = [], []
+    for item in pressure_items(blocks):
         ps, out = pressure_step(ps, item)
         fine.extend(out.fine), grid.extend(out.grid)
     return fine, grid
@@ -219,15 +223,8 @@ def test_fine_store_rolls_over_and_branches_without_changing_earlier_outputs(mon
         np.testing.assert_array_equal(va, vb)
         np.testing.assert_array_equal(ta, tb)
     # branching: step one state with two different next blocks, in both orders
-    ps, es, rs = pressure_init(cal, cfg), EdgeState(), RevolutionState()
-    stores, items = [], []
-    for b in split_blocks(blocks, 6):
-        if isinstance(b, CounterBlock):
-            es, e = edges_step(es, b)
-            rs, item = revolutions_step(rs, e)
-        else:
-            item = b
-        items.append(item)
+    ps, stores = pressure_init(cal, cfg), []
+    items = list(pressure_items(split_blocks(blocks, 6)))
     half = len(items) // 2
     for item in items[:half]:
         ps, out = pressure_step(ps, item)
@@ -256,17 +253,10 @@ def test_cycle_stage_refers_to_the_fine_store_and_equals_copying():
 
     from crankpress.process.cycles import cycles_init, cycles_step
     blocks, _ = recording(0)
-    ps, es, rs = pressure_init(calibration()), EdgeState(), RevolutionState()
+    ps = pressure_init(calibration())
     ca = cb = cycles_init()
     got_a, got_b, adopted = [], [], 0
-    for b in blocks:
-        if isinstance(b, CounterBlock):
-            es, e = edges_step(es, b)
-            rs, item = revolutions_step(rs, e)
-        elif isinstance(b, AnalogBlock):
-            item = b
-        else:
-            continue
+    for item in pressure_items(blocks):
         ps, out = pressure_step(ps, item)
         if not out.fine:
             continue
