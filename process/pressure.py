@@ -56,6 +56,7 @@ from ..acquire.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .interp import _lagrange4
 from .revolutions import Revolutions
+from .simd import cubic_row4
 
 __all__ = ["PressureConfig", "AngleTrace", "FineStore", "PressureOut", "PressureState", "pressure_init",
            "pressure_step", "grid_fir", "PressureInputError"]
@@ -233,7 +234,6 @@ def pressure_init(calibration: EncoderCalibration | None = None,
 
 
 _SIXTH = 1.0 / 6.0
-_U1, _U2 = np.uint64(1), np.uint64(2)
 
 
 @numba.njit(cache=True)
@@ -256,27 +256,46 @@ def _interp_samples(samples, first, u, out):
                          + w2 * samples[k + 1, c] + w3 * samples[k + 2, c])
 
 
+#: Points per block of :func:`_interp_codes4` (its weights and indices stay in L1).
+_INTERP_BLOCK = 1024
+
+
 @numba.njit(cache=True)
 def _interp_codes4(codes, first, u, scale, offset, out, col0):
-    """:func:`_interp_samples` (4 channels, unrolled) through raw codes, then ``* scale + offset`` per
+    """:func:`_interp_samples` (4 channels) through raw codes, then ``* scale + offset`` per
     channel, into columns ``col0 ..`` of the channel-major ``out`` (4, cap) (the same values as
-    :func:`_interp_samples` followed by the scaling)."""
-    a0, a1, a2, a3 = scale[0], scale[1], scale[2], scale[3]
-    b0, b1, b2, b3 = offset[0], offset[1], offset[2], offset[3]
+    :func:`_interp_samples` followed by the scaling, bit-identical to :func:`_interp_codes`).
+
+    Per block of points, first the sample indices and the weights (a loop LLVM vectorises),
+    then the four channels of each point at once in vector arithmetic (:func:`.simd.cubic_row4`).
+    """
+    if codes.shape[0] >= 2**31:
+        raise ValueError("more than 2**31 ADC samples held at once")
+    sc = (scale[0], scale[1], scale[2], scale[3])
+    of = (offset[0], offset[1], offset[2], offset[3])
     o0, o1, o2, o3 = out[0], out[1], out[2], out[3]
-    for j in range(u.shape[0]):
-        i0 = int(math.floor(u[j]))
-        s = u[j] - i0
-        w0 = -s * (s - 1.0) * (s - 2.0) * _SIXTH
-        w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
-        w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
-        w3 = (s + 1.0) * s * (s - 1.0) * _SIXTH
-        k = np.uint64(i0 - first)  # >= 1 (the caller's contract): unsigned, no wraparound code
-        r = np.uint64(col0 + j)
-        o0[r] = (w0 * codes[k - _U1, 0] + w1 * codes[k, 0] + w2 * codes[k + _U1, 0] + w3 * codes[k + _U2, 0]) * a0 + b0
-        o1[r] = (w0 * codes[k - _U1, 1] + w1 * codes[k, 1] + w2 * codes[k + _U1, 1] + w3 * codes[k + _U2, 1]) * a1 + b1
-        o2[r] = (w0 * codes[k - _U1, 2] + w1 * codes[k, 2] + w2 * codes[k + _U1, 2] + w3 * codes[k + _U2, 2]) * a2 + b2
-        o3[r] = (w0 * codes[k - _U1, 3] + w1 * codes[k, 3] + w2 * codes[k + _U1, 3] + w3 * codes[k + _U2, 3]) * a3 + b3
+    nb_max = _INTERP_BLOCK
+    k_rel = np.empty(nb_max, np.int32)
+    w0, w1, w2, w3 = np.empty(nb_max), np.empty(nb_max), np.empty(nb_max), np.empty(nb_max)
+    m = u.shape[0]
+    for b in range(0, m, nb_max):
+        nb = min(nb_max, m - b)
+        ub = u[b:b + nb]
+        for j in range(nb):
+            f = math.floor(ub[j])
+            s = ub[j] - f
+            k_rel[j] = np.int32(f - first)  # >= 1 (the caller's contract)
+            w0[j] = -s * (s - 1.0) * (s - 2.0) * _SIXTH
+            w1[j] = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
+            w2[j] = -(s + 1.0) * s * (s - 2.0) * 0.5
+            w3[j] = (s + 1.0) * s * (s - 1.0) * _SIXTH
+        for j in range(nb):
+            v0, v1, v2, v3 = cubic_row4(codes, np.uint64(k_rel[j]), w0[j], w1[j], w2[j], w3[j], sc, of)
+            r = np.uint64(col0 + b + j)
+            o0[r] = v0
+            o1[r] = v1
+            o2[r] = v2
+            o3[r] = v3
 
 
 @numba.njit(cache=True)
