@@ -5,17 +5,60 @@ the tests check), so offline processing may hand it a few seconds of data at a t
 instead of the 0.1 s blocks a source delivers: the per-call overhead of the Python layer
 then stops dominating. Live processing keeps the source's blocks (lowest latency).
 Blocks that do not continue each other (lost data) are never merged, so the stages still
-see, and report, every gap.
+see, and report, every gap. Analogue blocks are merged into an :class:`AnalogRun` that
+only refers to them: the pressure stage copies their codes once, into its own buffer.
 """
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from operator import attrgetter
 
 import numpy as np
 
 from ..acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
+
+
+@dataclass(frozen=True)
+class AnalogRun:
+    """Consecutive analogue blocks of one ADC (the same rate and channels, no sample lost
+    between them), handed on as one item without copying their codes.
+
+    Reads like the :class:`~crankpress.acquire.blocks.AnalogBlock` it stands for.
+    """
+
+    blocks: tuple
+
+    @property
+    def channels(self) -> tuple:
+        return self.blocks[0].channels
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self.blocks[0].sample_rate_hz
+
+    @property
+    def first_sample(self) -> int:
+        return self.blocks[0].first_sample
+
+    @property
+    def time_s(self) -> float:
+        return self.blocks[0].time_s
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self.blocks)
+
+    def channel_index(self, name: str) -> int:
+        return self.blocks[0].channel_index(name)
+
+    @property
+    def parts(self) -> list:
+        """The blocks' codes arrays, in order (no copy)."""
+        return [b.codes for b in self.blocks]
+
+    def to_block(self) -> AnalogBlock:
+        """The run as one block (its codes concatenated: a copy)."""
+        return replace(self.blocks[0], codes=np.concatenate(self.parts))
 
 
 def _merge_counters(run: list) -> CounterBlock:
@@ -24,10 +67,8 @@ def _merge_counters(run: list) -> CounterBlock:
     return replace(run[0], ticks=np.concatenate([b.ticks for b in run]))
 
 
-def _merge_analog(run: list) -> AnalogBlock:
-    if len(run) == 1:
-        return run[0]
-    return replace(run[0], codes=np.concatenate([b.codes for b in run]))
+def _merge_analog(run: list) -> AnalogBlock | AnalogRun:
+    return run[0] if len(run) == 1 else AnalogRun(tuple(run))
 
 
 def _continues(prev, block) -> bool:
@@ -51,9 +92,9 @@ _fields_of = attrgetter(*(f.name for f in fields(AnalogChannel)))
 def coalesce(blocks, span_s: float = 5.0):
     """Yield the raw blocks of ``blocks`` merged into runs of about ``span_s`` seconds.
 
-    Counter blocks of one train and analogue blocks that continue each other are
-    concatenated; everything else passes through unchanged, in order after the merged
-    runs that precede it.
+    Counter blocks of one train are concatenated, analogue blocks that continue each
+    other become an :class:`AnalogRun`; everything else passes through unchanged, in order
+    after the merged runs that precede it.
     """
     runs: dict = {}  # key -> list of blocks
     order: list = []

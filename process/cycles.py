@@ -756,6 +756,7 @@ def iter_cycle_outputs(blocks, calibration=None, pressure_config=None, cycles_co
     is that of :func:`cycles_flush`. The same stages, fed block by block, serve a live stream.
     """
     from ..acquire.blocks import AnalogBlock, CounterBlock
+    from .coalesce import AnalogRun
     from .edges import EdgeState, edges_step
     from .pressure import PressureConfig, pressure_init, pressure_step
     from .revolutions import RevolutionState, revolutions_step
@@ -770,7 +771,7 @@ def iter_cycle_outputs(blocks, calibration=None, pressure_config=None, cycles_co
             rs, item = revolutions_step(rs, e)
             if not len(item):
                 continue
-        elif isinstance(b, AnalogBlock):
+        elif isinstance(b, (AnalogBlock, AnalogRun)):
             item = b
         else:
             continue

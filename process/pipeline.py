@@ -22,6 +22,7 @@ from .state import evolve
 from ..acquire import blocks as B
 from ..engine import EngineGeometry
 from .calibration import EncoderCalibration
+from .coalesce import AnalogRun
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import EdgeState, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
@@ -134,7 +135,7 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
         kin_state, grids = kinematics_step(state.kin, revs)
         changes["kin"] = kin_state
         item = revs
-    elif isinstance(block, B.AnalogBlock):
+    elif isinstance(block, (B.AnalogBlock, AnalogRun)):
         grids, item = [], block
     else:
         return state, out

@@ -35,8 +35,8 @@ are kept until all their grid points are made, so a block that holds a break (e.
 coalesced offline run) loses nothing before it.
 
 Stage contract: ``pressure_step(state, item) -> (state, PressureOut)`` with ``item`` an
-:class:`~crankpress.acquire.blocks.AnalogBlock` or a
-:class:`~crankpress.process.revolutions.Revolutions`, in any interleaving; pure. Each
+:class:`~crankpress.acquire.blocks.AnalogBlock` (or a :class:`~.coalesce.AnalogRun` of
+them) or a :class:`~crankpress.process.revolutions.Revolutions`, in any interleaving; pure. Each
 output value depends only on the samples and nodes of its own stencil, computed by the
 same arithmetic, so the output does not depend on how the input was split (bit-exact).
 """
@@ -54,6 +54,7 @@ import scipy.signal
 from .state import evolve
 from ..acquire.blocks import AnalogBlock
 from .calibration import EncoderCalibration
+from .coalesce import AnalogRun
 from .interp import _lagrange4
 from .revolutions import Revolutions
 from .simd import cubic_row4
@@ -411,7 +412,9 @@ def _channel_scaling(block: AnalogBlock, col: tuple) -> tuple:
                  for ch in (block.channels[i] for i in col))
 
 
-def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
+def _add_samples(state: PressureState, block) -> PressureState:
+    """Append the codes of an :class:`AnalogBlock` or of an :class:`~.coalesce.AnalogRun`
+    (whose blocks share their channels and continue each other: checked on the first)."""
     cfg = state.config
     if not state.col:
         try:
@@ -421,8 +424,9 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
         scaling = _channel_scaling(block, col)
         scale = np.array([a * c for a, b, c, d in scaling])
         offset = np.array([b * c + d for a, b, c, d in scaling])
+        dtype = (block.codes if isinstance(block, AnalogBlock) else block.parts[0]).dtype
         state = evolve(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
-                       samples=np.zeros((0, len(col)), block.codes.dtype), samples_first=block.first_sample,
+                       samples=np.zeros((0, len(col)), dtype), samples_first=block.first_sample,
                        next_sample=block.first_sample, code_scale=scale, code_offset=offset, scaling=scaling)
     if block.first_sample != state.next_sample:
         raise PressureInputError(
@@ -431,13 +435,15 @@ def _add_samples(state: PressureState, block: AnalogBlock) -> PressureState:
     if block.sample_rate_hz != state.sample_rate_hz:
         raise PressureInputError(f"analogue sample rate changed from {state.sample_rate_hz} to "
                                  f"{block.sample_rate_hz} Hz at sample {block.first_sample}")
-    if not len(block):
+    n = len(block)
+    if not n:
         return state
     if _channel_scaling(block, state.col) != state.scaling:
         raise PressureInputError(f"analogue channel scaling changed at sample {block.first_sample}")
-    codes = block.codes
-    new = codes if state.col == tuple(range(codes.shape[1])) else codes[:, list(state.col)]
-    return evolve(state, samples=np.concatenate((state.samples, new)), next_sample=block.first_sample + len(block))
+    parts = [block.codes] if isinstance(block, AnalogBlock) else block.parts
+    if state.col != tuple(range(parts[0].shape[1])):
+        parts = [c[:, list(state.col)] for c in parts]
+    return evolve(state, samples=np.concatenate([state.samples, *parts]), next_sample=block.first_sample + n)
 
 
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
@@ -643,8 +649,9 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
     ----------
     state : PressureState
         From :func:`pressure_init` or the previous step.
-    item : AnalogBlock or Revolutions
-        ADC codes (converted with the channels' scalings) or indexed encoder edges.
+    item : AnalogBlock, AnalogRun or Revolutions
+        ADC codes (converted with the channels' scalings; an :class:`~.coalesce.AnalogRun`
+        is the same as its blocks one by one) or indexed encoder edges.
 
     Returns
     -------
@@ -652,12 +659,12 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
     out : PressureOut
         ``fine`` and ``grid`` tuples of :class:`AngleTrace` (trigger frame), possibly empty.
     """
-    if isinstance(item, AnalogBlock):
+    if isinstance(item, (AnalogBlock, AnalogRun)):
         state = _add_samples(state, item)
     elif isinstance(item, Revolutions):
         state = _add_revolutions(state, item)
     else:
-        raise TypeError(f"pressure_step takes AnalogBlock or Revolutions, not {type(item).__name__}")
+        raise TypeError(f"pressure_step takes AnalogBlock, AnalogRun or Revolutions, not {type(item).__name__}")
     fines, grids = [], []
 
     def produce(state, th, tn):

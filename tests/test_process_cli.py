@@ -85,17 +85,22 @@ def test_record_with_live_processing_equals_offline(files, tmp_path):
 def test_coalescing_keeps_gaps_and_output(files):
     """Offline runs of ~1 s hold the same samples; a lost block is never merged over."""
     from crankpress.acquire.blocks import AnalogBlock
-    from crankpress.process.coalesce import coalesce
+    from crankpress.process.coalesce import AnalogRun, coalesce
 
     rec = open_recording(files / "run.mcap")
     raw = [b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"])]
     merged = list(coalesce(raw, 1.0))
     assert len(merged) < len(raw) / 5
-    adc = [b for b in merged if isinstance(b, AnalogBlock)]
-    assert np.array_equal(np.concatenate([b.codes for b in adc]),
+    adc = [b for b in merged if isinstance(b, (AnalogBlock, AnalogRun))]
+    assert any(isinstance(b, AnalogRun) for b in adc)
+    for b in adc:  # a run reads like the block it stands for
+        if isinstance(b, AnalogRun):
+            one = b.to_block()
+            assert (one.first_sample, one.sample_rate_hz, len(one)) == (b.first_sample, b.sample_rate_hz, len(b))
+    assert np.array_equal(np.concatenate([b.to_block().codes if isinstance(b, AnalogRun) else b.codes for b in adc]),
                           np.concatenate([b.codes for b in raw if isinstance(b, AnalogBlock)]))
     lost = [i for i, b in enumerate(raw) if isinstance(b, AnalogBlock)][5]
     holed = raw[:lost] + raw[lost + 1:]
-    runs = [b for b in coalesce(holed, 1.0) if isinstance(b, AnalogBlock)]
+    runs = [b for b in coalesce(holed, 1.0) if isinstance(b, (AnalogBlock, AnalogRun))]
     ends = [b.first_sample + len(b) for b in runs]
     assert raw[lost].first_sample in ends  # the run before the hole ends where the lost block began
