@@ -51,12 +51,64 @@ def _sosfilt_backward(sos, x, zi_unit, start, stop, y):
 @numba.njit(cache=True)
 def _backward_segments(sos, x, zi_unit, segment, lookahead, n_segments, out):
     """Backward pass of ``n_segments`` consecutive segments of ``x``, each started
-    ``lookahead`` samples past its end; segment ``j`` fills ``out[j*segment:(j+1)*segment]``."""
-    scratch = np.empty(segment + lookahead)
-    for j in range(n_segments):
+    ``lookahead`` samples past its end; segment ``j`` fills ``out[j*segment:(j+1)*segment]``.
+
+    The segments are independent: four at a time run in lockstep (four independent
+    recursions fill the pipeline where one is bound by its latency), each with exactly
+    the arithmetic of :func:`_sosfilt_backward`.
+    """
+    n_sections = sos.shape[0]
+    span = segment + lookahead
+    z = np.empty((n_sections, 2, 4))
+    j = 0
+    while j + 4 <= n_segments:
+        s0, s1, s2, s3 = j * segment, (j + 1) * segment, (j + 2) * segment, (j + 3) * segment
+        for lane, start in enumerate((s0, s1, s2, s3)):
+            last = x[start + span - 1]
+            for s in range(n_sections):
+                z[s, 0, lane] = zi_unit[s, 0] * last
+                z[s, 1, lane] = zi_unit[s, 1] * last
+        for i in range(span - 1, -1, -1):
+            v0, v1, v2, v3 = x[s0 + i], x[s1 + i], x[s2 + i], x[s3 + i]
+            for s in range(n_sections):
+                b0, b1, b2 = sos[s, 0], sos[s, 1], sos[s, 2]
+                a1, a2 = sos[s, 4], sos[s, 5]
+                o0 = b0 * v0 + z[s, 0, 0]
+                o1 = b0 * v1 + z[s, 0, 1]
+                o2 = b0 * v2 + z[s, 0, 2]
+                o3 = b0 * v3 + z[s, 0, 3]
+                z[s, 0, 0] = b1 * v0 - a1 * o0 + z[s, 1, 0]
+                z[s, 0, 1] = b1 * v1 - a1 * o1 + z[s, 1, 1]
+                z[s, 0, 2] = b1 * v2 - a1 * o2 + z[s, 1, 2]
+                z[s, 0, 3] = b1 * v3 - a1 * o3 + z[s, 1, 3]
+                z[s, 1, 0] = b2 * v0 - a2 * o0
+                z[s, 1, 1] = b2 * v1 - a2 * o1
+                z[s, 1, 2] = b2 * v2 - a2 * o2
+                z[s, 1, 3] = b2 * v3 - a2 * o3
+                v0, v1, v2, v3 = o0, o1, o2, o3
+            if i < segment:
+                out[s0 + i] = v0
+                out[s1 + i] = v1
+                out[s2 + i] = v2
+                out[s3 + i] = v3
+        j += 4
+    scratch = np.empty(span)
+    for j in range(j, n_segments):  # the last few, one at a time
         start = j * segment
-        _sosfilt_backward(sos, x, zi_unit, start, start + segment + lookahead, scratch)
+        _sosfilt_backward(sos, x, zi_unit, start, start + span, scratch)
         out[start:start + segment] = scratch[:segment]
+
+
+def backward_segments_reference(sos, x, zi_unit, segment, lookahead, n_segments):
+    """Plain-NumPy reference of :func:`_backward_segments` (``scipy.signal.sosfilt`` of each
+    reversed segment from the steady state of its last sample)."""
+    import scipy.signal
+    out = np.empty(n_segments * segment)
+    for j in range(n_segments):
+        seg = x[j * segment:(j + 1) * segment + lookahead][::-1]
+        y, _ = scipy.signal.sosfilt(sos, seg, zi=zi_unit * seg[0])
+        out[j * segment:(j + 1) * segment] = y[::-1][:segment]
+    return out
 
 
 def sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

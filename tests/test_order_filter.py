@@ -106,3 +106,23 @@ def test_lookahead_is_bounded_and_stated():
     assert 50 < look < 2000
     with pytest.raises(ValueError, match="samples per revolution"):
         order_filter_sos(30)
+
+
+@pytest.mark.parametrize("n_segments", [0, 1, 3, 4, 5, 9])
+def test_backward_segments_in_lockstep_equal_one_at_a_time_and_scipy(n_segments):
+    """Four segments at a time in lockstep: bit-identical to one backward pass per segment."""
+    from crankpress.process.iir import _backward_segments, _sosfilt_backward, backward_segments_reference
+    sos = order_filter_sos(360)
+    zi_unit = np.ascontiguousarray(scipy.signal.sosfilt_zi(sos))
+    segment, lookahead = 97, 131
+    x = signal(n_segments * segment + lookahead + 5, seed=3)
+    got = np.full(n_segments * segment, np.nan)
+    _backward_segments(sos, x, zi_unit, segment, lookahead, n_segments, got)
+    one = np.empty(n_segments * segment)
+    scratch = np.empty(segment + lookahead)
+    for j in range(n_segments):
+        _sosfilt_backward(sos, x, zi_unit, j * segment, (j + 1) * segment + lookahead, scratch)
+        one[j * segment:(j + 1) * segment] = scratch[:segment]
+    np.testing.assert_array_equal(got, one)
+    ref = backward_segments_reference(sos, x, zi_unit, segment, lookahead, n_segments)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(np.abs(ref).max(initial=0.0), 1.0))
