@@ -5,14 +5,16 @@ Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 k
 
 (a) reading, decompressing and decoding the raw topics (``/raw/adc``,
     ``/raw/encoder/rev``, ``/raw/encoder/deg``);
-(b) the whole processing from the file: the same reading, fed block by block into
+(b) the whole processing from the file, as ``crankpress process`` does it: the same
+    reading, coalesced into runs of ``COALESCE_S`` seconds and fed into
     :func:`crankpress.process.pipeline.process_blocks_live`.
 
-Prints the real-time factor of (b), the ratio (b)/(a) (acceptance: >= 100x real time and
-<= 2x), and the split of the processing time over the stages (from a separate,
-instrumented run over the ~2 s runs in memory).
+(a) and (b) run alternately, so that each (b) has an (a) measured next to it on this noisy
+machine. Prints the real-time factor of (b), the ratio (b)/(a) (the median of the
+pairs' ratios; acceptance: >= 100x real time and <= 2x), and the split of the processing
+time over the stages (from a separate, instrumented run over the offline runs in memory).
 
-    python bench/bench_process.py [--cycles 400] [--repeat 3]
+    python bench/bench_process.py [--cycles 400] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -46,12 +48,23 @@ def read_only(path) -> int:
 
 
 def read_and_process(path, cfg) -> int:
-    """What `crankpress process` does with a file: read, coalesce into ~2 s runs, process."""
+    """What `crankpress process` does with a file: read, coalesce into runs of COALESCE_S seconds, process."""
     blocks = coalesce((b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS)), COALESCE_S)
     n = 0
     for _ in P.process_blocks_live(blocks, cfg):
         n += 1
     return n
+
+
+def paired_times(fa, fb, repeat: int) -> tuple[list, list]:
+    """``repeat`` timings of ``fa`` and of ``fb``, run alternately (s)."""
+    ta, tb = [], []
+    for _ in range(repeat):
+        for fn, acc in ((fa, ta), (fb, tb)):
+            t0 = time.perf_counter()
+            fn()
+            acc.append(time.perf_counter() - t0)
+    return ta, tb
 
 
 def median_time(fn, repeat: int) -> float:
@@ -94,7 +107,7 @@ def stage_split(blocks, cfg) -> tuple[float, dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=400, help="engine cycles of the test point")
-    ap.add_argument("--repeat", type=int, default=3, help="repetitions; the median is reported")
+    ap.add_argument("--repeat", type=int, default=5, help="repetitions; the median is reported")
     args = ap.parse_args()
 
     cal = calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks() if isinstance(b, CounterBlock)])
@@ -113,23 +126,25 @@ def main() -> None:
         read_only(path)
         list(P.process_blocks_live(blocks[:300], cfg))
 
-        t_read = median_time(lambda: read_only(path), args.repeat)
-        t_full = median_time(lambda: read_and_process(path, cfg), args.repeat)
+        reads, fulls = paired_times(lambda: read_only(path), lambda: read_and_process(path, cfg), args.repeat)
+        t_read, t_full = statistics.median(reads), statistics.median(fulls)
+        ratio = statistics.median(b / a for a, b in zip(reads, fulls))
         t_mem = median_time(lambda: list(P.process_blocks_live(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
         t_live = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
         _, split = stage_split(list(coalesce(blocks, COALESCE_S)), cfg)
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
-    print(f"(b) read + process (offline, ~2 s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
+    print(f"(b) read + process (offline, ~{COALESCE_S:g} s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
-    print(f"ratio (b)/(a):                       {t_full / t_read:7.2f}")
-    print("stage split (s, one instrumented in-memory run over the ~2 s runs; _cycle_outputs includes "
+    print(f"ratio (b)/(a), median of {args.repeat} pairs: {ratio:7.2f}   (range {min(b / a for a, b in zip(reads, fulls)):.2f}"
+          f"..{max(b / a for a, b in zip(reads, fulls)):.2f})")
+    print("stage split (s, one instrumented in-memory run over the offline runs; _cycle_outputs includes "
           "cycle_metrics_array):")
     for name in STAGES:
         print(f"    {name:18s} {split.get(name, 0.0):7.3f}")
-    ok = duration / t_full >= 100.0 and t_full / t_read <= 2.0
+    ok = duration / t_full >= 100.0 and ratio <= 2.0
     print("acceptance (>= 100x real time, <= 2x reading):", "met" if ok else "NOT met")
 
 
