@@ -20,7 +20,7 @@ from .pipeline import PipelineConfig, pipeline_flush, pipeline_init, pipeline_st
 
 RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"]
 #: Offline processing merges raw blocks into runs of about this many seconds.
-COALESCE_S = 2.0
+COALESCE_S = 4.0
 
 
 @dataclass
@@ -121,7 +121,7 @@ def process_recording(src, dst, *, calibration: EncoderCalibration | None = None
                 summary.pmax_bar.append(d.pmax_bar)
                 summary.imep_net_bar.append(d.imep_net_bar)
 
-        # a file need not be processed in the source's 0.1 s blocks: ~2 s runs give the
+        # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
         # same output (chunk-size invariance) at a fraction of the per-call overhead
         blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
         try:
