@@ -196,8 +196,7 @@ def trapezoid_weights(vol: np.ndarray, i0: int, i1: int) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _dot4(x, w, i0, i1):
-    """``sum_{i0 <= j < i1} x_j w_j`` in four interleaved partial sums (unsigned indices:
-    the loop vectorises)."""
+    """``sum_{i0 <= j < i1} x_j w_j`` in four interleaved partial sums (unsigned indices)."""
     s0 = s1 = s2 = s3 = 0.0
     n4 = i0 + (i1 - i0) // 4 * 4
     for j in range(np.uint64(i0), np.uint64(n4), np.uint64(4)):
@@ -211,12 +210,32 @@ def _dot4(x, w, i0, i1):
 
 
 @numba.njit(cache=True)
-def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, search_hi, half_width,
-                          degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
-    """All per-cycle figures of one cylinder cycle on a uniform local grid.
+def _dot4_pair(x, y, w, i0, i1):
+    """:func:`_dot4` of ``x`` and of ``y`` with the same ``w`` at once (eight independent
+    partial sums instead of four: the loop is bound by the additions' latency)."""
+    s0 = s1 = s2 = s3 = 0.0
+    t0 = t1 = t2 = t3 = 0.0
+    n4 = i0 + (i1 - i0) // 4 * 4
+    for j in range(np.uint64(i0), np.uint64(n4), np.uint64(4)):
+        j1, j2, j3 = j + np.uint64(1), j + np.uint64(2), j + np.uint64(3)
+        s0 += x[j] * w[j]
+        t0 += y[j] * w[j]
+        s1 += x[j1] * w[j1]
+        t1 += y[j1] * w[j1]
+        s2 += x[j2] * w[j2]
+        t2 += y[j2] * w[j2]
+        s3 += x[j3] * w[j3]
+        t3 += y[j3] * w[j3]
+    for j in range(n4, i1):
+        s0 += x[j] * w[j]
+        t0 += y[j] * w[j]
+    return (s0 + s1) + (s2 + s3), (t0 + t1) + (t2 + t3)
 
-    ``out`` <- pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep, mfb10, mfb50, mfb90, heat_j.
-    """
+
+@numba.njit(cache=True)
+def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out):
+    """``out[0:2]`` <- Pmax and its angle: the first maximum in the search window, refined
+    by :func:`_poly_max` over ``half_width`` either side."""
     n = p_bar.shape[0]
     ia = int(np.ceil((search_lo - theta0) / step - 1e-6))
     ib = int(np.ceil((search_hi - theta0) / step - 1e-6))
@@ -233,24 +252,36 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, s
     pmax, u = _poly_max(x, p_bar[lo:hi], degree)
     out[0] = pmax
     out[1] = theta0 + step * i + u * half_width
-    # trapezoids sum p dV as sum p_j w_j (trapezoid weights of the range, prepared once)
-    net = _dot4(p_bar, w_net, 0, n)
-    gross = _dot4(p_bar, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
+
+
+@numba.njit(cache=True)
+def _imep_into(net, gross, v_swept, out):
+    """``out[2:5]`` <- net and gross IMEP and PMEP from the ``sum p dV`` (J per bar)."""
     out[2] = net / v_swept
     out[3] = gross / v_swept
     out[4] = (gross - net) / v_swept
+
+
+@numba.njit(cache=True)
+def _heat_increments(p_bar, vol, i_hr0, i_hr1, n_poly, q):
+    """``q[j]`` <- the apparent heat released between points ``i_hr0 + j - 1`` and ``i_hr0 + j``
+    (``q[0] = 0``), J; their running sum is the heat release."""
     m = i_hr1 - i_hr0
-    q = np.empty(m)
     inv = 1.0 / (n_poly - 1.0)
     pw, vw = p_bar[i_hr0:i_hr1], vol[i_hr0:i_hr1]
     q[0] = 0.0
-    for j in range(np.uint64(1), np.uint64(m)):  # the increments (vectorised), then their running sum
+    for j in range(np.uint64(1), np.uint64(m)):  # (vectorised)
         a = j - np.uint64(1)
         pm = 0.5 * (pw[a] + pw[j]) * 1.0e5
         vm = 0.5 * (vw[a] + vw[j])
         q[j] = (n_poly * pm * (vw[j] - vw[a]) + vm * (pw[j] - pw[a]) * 1.0e5) * inv
-    for j in range(1, m):
-        q[j] += q[j - 1]
+
+
+@numba.njit(cache=True)
+def _mfb_into(theta0, step, i_hr0, q, out):
+    """``out[5:9]`` <- MFB10/50/90 (deg, linear between the points around each first
+    crossing; NaN without heat released) and the total heat from the running sum ``q``."""
+    m = q.shape[0]
     total = q[m - 1]
     out[8] = total
     fractions = (0.1, 0.5, 0.9)
@@ -260,12 +291,57 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, s
         if not total > 0:
             continue
         target = fractions[f]
+        # below ``q_floor`` q / total < target for certain (the margin is far above rounding),
+        # so the division is only evaluated near the crossing
+        q_floor = target * total * (1.0 - 1e-12)
         for j in range(j_start, m):
-            if q[j] / total >= target:
+            if q[j] >= q_floor and q[j] / total >= target:
                 x0, x1 = q[j - 1] / total, q[j] / total
                 out[5 + f] = theta0 + step * (i_hr0 + j - 1) + (target - x0) / (x1 - x0) * step
                 j_start = j
                 break
+
+
+@numba.njit(cache=True)
+def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, search_hi, half_width,
+                          degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
+    """All per-cycle figures of one cylinder cycle on a uniform local grid.
+
+    ``out`` <- pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep, mfb10, mfb50, mfb90, heat_j.
+    """
+    n = p_bar.shape[0]
+    _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out)
+    # trapezoids sum p dV as sum p_j w_j (trapezoid weights of the range, prepared once)
+    net = _dot4(p_bar, w_net, 0, n)
+    gross = _dot4(p_bar, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
+    _imep_into(net, gross, v_swept, out)
+    q = np.empty(i_hr1 - i_hr0)
+    _heat_increments(p_bar, vol, i_hr0, i_hr1, n_poly, q)
+    for j in range(1, q.shape[0]):
+        q[j] += q[j - 1]
+    _mfb_into(theta0, step, i_hr0, q, out)
+
+
+@numba.njit(cache=True)
+def _cycle_metrics_pair(theta0, step, pa, pb, vol, w_net, w_gross, search_lo, search_hi, half_width,
+                        degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out_a, out_b, qa, qb):
+    """:func:`_cycle_metrics_kernel` of two cycles on the same grid, their latency-bound
+    sums (IMEP, the running heat sum) side by side; ``qa``, ``qb`` are scratch of
+    ``i_hr1 - i_hr0``. The same arithmetic per cycle: bit-identical."""
+    n = pa.shape[0]
+    _pmax_into(theta0, step, pa, search_lo, search_hi, half_width, degree, out_a)
+    _pmax_into(theta0, step, pb, search_lo, search_hi, half_width, degree, out_b)
+    net_a, net_b = _dot4_pair(pa, pb, w_net, 0, n)
+    gross_a, gross_b = _dot4_pair(pa, pb, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
+    _imep_into(net_a, gross_a, v_swept, out_a)
+    _imep_into(net_b, gross_b, v_swept, out_b)
+    _heat_increments(pa, vol, i_hr0, i_hr1, n_poly, qa)
+    _heat_increments(pb, vol, i_hr0, i_hr1, n_poly, qb)
+    for j in range(1, qa.shape[0]):
+        qa[j] += qa[j - 1]
+        qb[j] += qb[j - 1]
+    _mfb_into(theta0, step, i_hr0, qa, out_a)
+    _mfb_into(theta0, step, i_hr0, qb, out_b)
 
 
 def _prepared(geometry: EngineGeometry, cfg: MetricsConfig, theta0: float, step: float, n: int) -> tuple:
@@ -311,10 +387,18 @@ def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = N
 @numba.njit(cache=True)
 def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
-    """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out`` (n_cycles, 9)."""
-    for r in range(p_rows.shape[0]):
-        _cycle_metrics_kernel(theta0, step, p_rows[r], vol, w_net, w_gross, search_lo, search_hi,
-                              half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r])
+    """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out``
+    (n_cycles, 9), two rows at a time (:func:`_cycle_metrics_pair`)."""
+    n_rows = p_rows.shape[0]
+    qa, qb = np.empty(i_hr1 - i_hr0), np.empty(i_hr1 - i_hr0)
+    for r in range(0, n_rows - 1, 2):
+        _cycle_metrics_pair(theta0, step, p_rows[r], p_rows[r + 1], vol, w_net, w_gross, search_lo, search_hi,
+                            half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r],
+                            out[r + 1], qa, qb)
+    if n_rows % 2:
+        _cycle_metrics_kernel(theta0, step, p_rows[n_rows - 1], vol, w_net, w_gross, search_lo, search_hi,
+                              half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept,
+                              out[n_rows - 1])
 
 
 def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None,
