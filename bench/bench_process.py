@@ -117,18 +117,19 @@ def main() -> None:
         record(bed, path, progress=False)
         rec = open_recording(path)
         cfg = P.PipelineConfig.from_metadata(rec.metadata, calibration=cal)
-        blocks = [b for _topic, _t, b in rec.iter_messages(RAW_TOPICS)]
-        adc = [b for b in blocks if hasattr(b, "sample_rate_hz")]
-        duration = sum(len(b) for b in adc) / adc[0].sample_rate_hz
         size_mb = path.stat().st_size / 1e6
 
-        # warm-up (numba compilation / cache load, file cache)
+        # warm-up (numba compilation / cache load, file cache); (a) and (b) then run as in
+        # `crankpress process`, without the whole recording held in memory beside them
         read_only(path)
-        list(P.process_blocks_live(blocks[:300], cfg))
-
+        read_and_process(path, cfg)
         reads, fulls = paired_times(lambda: read_only(path), lambda: read_and_process(path, cfg), args.repeat)
         t_read, t_full = statistics.median(reads), statistics.median(fulls)
         ratio = statistics.median(b / a for a, b in zip(reads, fulls))
+
+        blocks = [b for _topic, _t, b in rec.iter_messages(RAW_TOPICS)]
+        adc = [b for b in blocks if hasattr(b, "sample_rate_hz")]
+        duration = sum(len(b) for b in adc) / adc[0].sample_rate_hz
         t_mem = median_time(lambda: list(P.process_blocks_live(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
         t_live = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
         _, split = stage_split(list(coalesce(blocks, COALESCE_S)), cfg)

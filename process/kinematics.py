@@ -23,7 +23,7 @@ import numpy as np
 
 from .state import evolve
 from .calibration import EncoderCalibration
-from .interp import _lagrange4
+from .interp import _lagrange4_grid
 from .order_filter import (
     ZeroPhaseState, order_filter_sos, zero_phase_flush, zero_phase_init, zero_phase_step,
 )
@@ -110,14 +110,11 @@ def _differences(tail_t: np.ndarray, step_rad: float):
 def _grid_times_and_differences(node_th, node_t, first_grid, n_new, step, step_rad, tail_in, tail, omega, alpha):
     """Grid times of ``first_grid .. first_grid + n_new - 1`` appended to ``tail_in`` into
     ``tail``, and the raw velocity and acceleration at its interior points: the
-    arithmetic of :func:`_lagrange4` and :func:`_differences`."""
+    arithmetic of :func:`_lagrange4_grid` and :func:`_differences`."""
     n_tail = tail_in.shape[0]
     for i in range(n_tail):
         tail[i] = tail_in[i]
-    q = np.empty(n_new)
-    for j in range(n_new):
-        q[j] = (first_grid + j) * step
-    _lagrange4(node_th, node_t, q, tail[n_tail:])
+    _lagrange4_grid(node_th, node_t, first_grid, step, tail[n_tail:])
     for i in range(omega.shape[0]):
         span = tail[i + 2] - tail[i]
         omega[i] = 2.0 * step_rad / span

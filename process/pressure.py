@@ -55,7 +55,7 @@ from .state import evolve
 from ..acquire.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
-from .interp import _lagrange4
+from .interp import _lagrange4_grid
 from .revolutions import Revolutions
 from .simd import cubic_row4
 
@@ -262,10 +262,11 @@ _INTERP_BLOCK = 1024
 
 
 @numba.njit(cache=True)
-def _interp_codes4(codes, first, u, scale, offset, out, col0):
-    """:func:`_interp_samples` (4 channels) through raw codes, then ``* scale + offset`` per
-    channel, into columns ``col0 ..`` of the channel-major ``out`` (4, cap) (the same values as
-    :func:`_interp_samples` followed by the scaling, bit-identical to :func:`_interp_codes`).
+def _interp_codes4(codes, first, t, fs, scale, offset, out, col0):
+    """:func:`_interp_samples` (4 channels) at the fractional sample indices ``u = t * fs``
+    through raw codes, then ``* scale + offset`` per channel, into columns ``col0 ..`` of the
+    channel-major ``out`` (4, cap) (the same values as :func:`_interp_samples` followed by
+    the scaling, bit-identical to :func:`_interp_codes`).
 
     Per block of points, first the sample indices and the weights (a loop LLVM vectorises),
     then the four channels of each point at once in vector arithmetic (:func:`.simd.cubic_row4`).
@@ -278,13 +279,14 @@ def _interp_codes4(codes, first, u, scale, offset, out, col0):
     nb_max = _INTERP_BLOCK
     k_rel = np.empty(nb_max, np.int32)
     w0, w1, w2, w3 = np.empty(nb_max), np.empty(nb_max), np.empty(nb_max), np.empty(nb_max)
-    m = u.shape[0]
+    m = t.shape[0]
     for b in range(0, m, nb_max):
         nb = min(nb_max, m - b)
-        ub = u[b:b + nb]
+        tb = t[b:b + nb]
         for j in range(nb):
-            f = math.floor(ub[j])
-            s = ub[j] - f
+            u = tb[j] * fs
+            f = math.floor(u)
+            s = u - f
             k_rel[j] = np.int32(f - first)  # >= 1 (the caller's contract)
             w0[j] = -s * (s - 1.0) * (s - 2.0) * _SIXTH
             w1[j] = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
@@ -300,11 +302,12 @@ def _interp_codes4(codes, first, u, scale, offset, out, col0):
 
 
 @numba.njit(cache=True)
-def _interp_codes(codes, first, u, scale, offset, out, col0):
+def _interp_codes(codes, first, t, fs, scale, offset, out, col0):
     """:func:`_interp_codes4` for any number of channels (the same arithmetic)."""
-    for j in range(u.shape[0]):
-        i0 = int(math.floor(u[j]))
-        s = u[j] - i0
+    for j in range(t.shape[0]):
+        u = t[j] * fs
+        i0 = int(math.floor(u))
+        s = u - i0
         w0 = -s * (s - 1.0) * (s - 2.0) * _SIXTH
         w1 = (s + 1.0) * (s - 1.0) * (s - 2.0) * 0.5
         w2 = -(s + 1.0) * s * (s - 2.0) * 0.5
@@ -485,24 +488,19 @@ def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out
     """Fine grid points ``j0 .. j1 - 1`` into columns ``col0 ..`` of ``t_out`` (cap,) and
     the channel-major ``vals_out`` (n_ch, cap).
 
-    Time of each grid angle by :func:`_lagrange4` through the nodes, then the samples
+    Time of each grid angle by :func:`_lagrange4_grid` through the nodes, then the samples
     by the 4-point Lagrange cubic through the raw codes, scaled ``* scale + offset`` per
     channel (the cubic reproduces a linear map), for as many leading points as the
     samples cover. Returns their number, or -1 when the first point needs samples before
     ``first``. Columns past the returned count may have been written (times only).
     """
     nq = j1 - j0
-    q = np.empty(nq)
-    for j in range(nq):
-        q[j] = (j0 + j) * step
     t = t_out[col0:col0 + nq]
-    _lagrange4(th, tn, q, t)
+    _lagrange4_grid(th, tn, j0, step, t)
     n = samples.shape[0]
-    u = q  # (q is not needed any more)
     m = 0
     for j in range(nq):
-        u[j] = t[j] * fs
-        f = math.floor(u[j])
+        f = math.floor(t[j] * fs)
         if f < first + 1:
             if j == 0:
                 return -1
@@ -511,9 +509,9 @@ def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out
             break
         m += 1
     if samples.shape[1] == 4:
-        _interp_codes4(samples, first, u[:m], scale, offset, vals_out, col0)
+        _interp_codes4(samples, first, t[:m], fs, scale, offset, vals_out, col0)
     else:
-        _interp_codes(samples, first, u[:m], scale, offset, vals_out, col0)
+        _interp_codes(samples, first, t[:m], fs, scale, offset, vals_out, col0)
     return m
 
 

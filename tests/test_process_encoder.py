@@ -193,6 +193,20 @@ def test_lagrange_kernel_matches_numpy():
     np.testing.assert_allclose(lagrange4(x, y, q), numpy_lagrange4(x, y, q), rtol=1e-9, atol=1e-12)
 
 
+def test_lagrange_grid_kernel_equals_the_general_one_at_the_grid():
+    """The uniform-grid variant (queries made in the loop) gives the general kernel's values."""
+    from crankpress.process.interp import _lagrange4_grid
+    rng = np.random.default_rng(1)
+    x = np.cumsum(rng.uniform(0.5, 1.5, 400))
+    y = np.sin(x / 3)
+    step, j0 = 0.1, int(np.ceil(x[1] / 0.1))
+    n = int((x[-2] - j0 * step) / step)
+    out = np.full(n, np.nan)
+    _lagrange4_grid(x, y, j0, step, out)
+    np.testing.assert_array_equal(out, lagrange4(x, y, (j0 + np.arange(n)) * step))
+    np.testing.assert_allclose(out[::50], numpy_lagrange4(x, y, (j0 + np.arange(n)[::50]) * step), rtol=1e-9, atol=1e-12)
+
+
 def accel_errors(blocks, grids, bed):
     th, tt, tw, ta = truth_grid(blocks)
     sos = order_filter_sos(360)

@@ -50,12 +50,12 @@ def test_interp_codes4_equals_interpolated_block_values():
     offset = np.array([c.volts_offset * c.unit_per_volt + c.unit_offset for c in chans])
     u = np.sort(rng.uniform(201, 290, 400))
     got, ref = np.full((4, 403), np.nan), np.empty((400, 4))
-    _interp_codes4(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, got, 3)  # columns 3 ..
+    _interp_codes4(np.ascontiguousarray(block.codes[:, col]), 200, u / 1e5, 1e5, scale, offset, got, 3)  # columns 3 ..
     _interp_samples(np.column_stack([block.values(c.name) for c in chans]), 200, u, ref)
     assert np.isnan(got[:, :3]).all()
     np.testing.assert_allclose(got[:, 3:].T, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     gen = np.full((4, 403), np.nan)  # the general kernel: the same arithmetic
-    _interp_codes(np.ascontiguousarray(block.codes[:, col]), 200, u, scale, offset, gen, 3)
+    _interp_codes(np.ascontiguousarray(block.codes[:, col]), 200, u / 1e5, 1e5, scale, offset, gen, 3)
     np.testing.assert_array_equal(gen, got)
 
 
