@@ -28,6 +28,28 @@ def _sosfilt_forward(sos, x, zi, y):
 
 
 @numba.njit(cache=True)
+def _sosfilt_forward_pair(sos, x1, x2, zi1, zi2, y1, y2):
+    """:func:`_sosfilt_forward` of two signals of equal length through the same filter at
+    once (two independent recursions: one alone is bound by its latency); the same
+    arithmetic per signal."""
+    n_sections = sos.shape[0]
+    for i in range(x1.shape[0]):
+        v, u = x1[i], x2[i]
+        for s in range(n_sections):
+            b0, b1, b2 = sos[s, 0], sos[s, 1], sos[s, 2]
+            a1, a2 = sos[s, 4], sos[s, 5]
+            out_v = b0 * v + zi1[s, 0]
+            out_u = b0 * u + zi2[s, 0]
+            zi1[s, 0] = b1 * v - a1 * out_v + zi1[s, 1]
+            zi2[s, 0] = b1 * u - a1 * out_u + zi2[s, 1]
+            zi1[s, 1] = b2 * v - a2 * out_v
+            zi2[s, 1] = b2 * u - a2 * out_u
+            v, u = out_v, out_u
+        y1[i] = v
+        y2[i] = u
+
+
+@numba.njit(cache=True)
 def _sosfilt_backward(sos, x, zi_unit, start, stop, y):
     """Filter ``x[start:stop]`` backwards (time-reversed) into ``y[0:stop-start]``.
 

@@ -25,7 +25,7 @@ from .state import evolve
 from .calibration import EncoderCalibration
 from .interp import _lagrange4_grid
 from .order_filter import (
-    ZeroPhaseState, order_filter_sos, zero_phase_flush, zero_phase_init, zero_phase_step,
+    ZeroPhaseState, order_filter_sos, zero_phase_flush, zero_phase_init, zero_phase_step_pair,
 )
 from .revolutions import Revolutions
 
@@ -126,8 +126,7 @@ def _filter_and_emit(state: KinematicsState, t, w_raw, a_raw, first, flush=False
     pend_t = np.concatenate((state.pending_t, t))
     pend_w = np.concatenate((state.pending_raw_w, w_raw))
     pend_a = np.concatenate((state.pending_raw_a, a_raw))
-    zp_w, w = zero_phase_step(state.zp_omega, w_raw)
-    zp_a, a = zero_phase_step(state.zp_alpha, a_raw)
+    (zp_w, w), (zp_a, a) = zero_phase_step_pair(state.zp_omega, state.zp_alpha, w_raw, a_raw)
     if flush:
         zp_w, w2 = zero_phase_flush(zp_w)
         zp_a, a2 = zero_phase_flush(zp_a)

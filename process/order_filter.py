@@ -24,7 +24,7 @@ import numpy as np
 import scipy.signal
 
 from .state import evolve
-from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward
+from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward, _sosfilt_forward_pair
 
 #: Paper's filter: poles, stopband attenuation (dB), cut-off engine order.
 ORDER_FILTER_POLES, ORDER_FILTER_STOP_DB, ORDER_FILTER_CUTOFF_ORDER = 8, 30.0, 18.0
@@ -105,6 +105,31 @@ def zero_phase_step(state: ZeroPhaseState, x: np.ndarray) -> tuple[ZeroPhaseStat
     zi = state.zi_unit * x[0] if state.zi_forward is None else state.zi_forward.copy()
     forward = np.empty_like(x)
     _sosfilt_forward(state.sos, x, zi, forward)
+    return _finish_backward(state, zi, forward)
+
+
+def zero_phase_step_pair(state_a: ZeroPhaseState, state_b: ZeroPhaseState, xa: np.ndarray, xb: np.ndarray):
+    """:func:`zero_phase_step` of two signals fed in step (the same filter, the same number
+    of samples so far and now), their forward passes in one kernel: the same outputs.
+
+    Returns ``(state_a, out_a), (state_b, out_b)``.
+    """
+    xa = np.ascontiguousarray(xa, dtype=np.float64)
+    xb = np.ascontiguousarray(xb, dtype=np.float64)
+    if (xa.shape != xb.shape or state_a.emitted != state_b.emitted or state_a.sos is not state_b.sos
+            or state_a.pending.shape != state_b.pending.shape or state_a.segment != state_b.segment):
+        return zero_phase_step(state_a, xa), zero_phase_step(state_b, xb)
+    if xa.shape[0] == 0:
+        return (state_a, np.zeros(0)), (state_b, np.zeros(0))
+    za = state_a.zi_unit * xa[0] if state_a.zi_forward is None else state_a.zi_forward.copy()
+    zb = state_b.zi_unit * xb[0] if state_b.zi_forward is None else state_b.zi_forward.copy()
+    fa, fb = np.empty_like(xa), np.empty_like(xb)
+    _sosfilt_forward_pair(state_a.sos, xa, xb, za, zb, fa, fb)
+    return _finish_backward(state_a, za, fa), _finish_backward(state_b, zb, fb)
+
+
+def _finish_backward(state: ZeroPhaseState, zi: np.ndarray, forward: np.ndarray):
+    """Append the forward output; run the backward pass of every segment now complete."""
     pending = np.concatenate((state.pending, forward))
     seg, look = state.segment, state.lookahead
     n_seg = max((pending.shape[0] - look) // seg, 0)

@@ -126,3 +126,25 @@ def test_backward_segments_in_lockstep_equal_one_at_a_time_and_scipy(n_segments)
     np.testing.assert_array_equal(got, one)
     ref = backward_segments_reference(sos, x, zi_unit, segment, lookahead, n_segments)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(np.abs(ref).max(initial=0.0), 1.0))
+
+
+def test_streaming_pair_equals_two_single_streams():
+    """Two signals through one filter in step (one forward kernel): each output is that of
+    its own stream, for any split of the input."""
+    from crankpress.process.order_filter import zero_phase_step_pair
+    sos = order_filter_sos(360)
+    xa, xb = signal(5000, seed=4), signal(5000, seed=5)
+    proto = zero_phase_init(sos)
+    sa = sb = pa = pb = proto
+    outs = {k: [] for k in ("a", "b", "pa", "pb")}
+    rng = np.random.default_rng(6)
+    cuts = np.sort(rng.choice(np.arange(1, 5000), 12, replace=False))
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, 5000]):
+        sa, oa = zero_phase_step(sa, xa[lo:hi])
+        sb, ob = zero_phase_step(sb, xb[lo:hi])
+        (pa, opa), (pb, opb) = zero_phase_step_pair(pa, pb, xa[lo:hi], xb[lo:hi])
+        for k, v in (("a", oa), ("b", ob), ("pa", opa), ("pb", opb)):
+            outs[k].append(v)
+    np.testing.assert_array_equal(np.concatenate(outs["pa"]), np.concatenate(outs["a"]))
+    np.testing.assert_array_equal(np.concatenate(outs["pb"]), np.concatenate(outs["b"]))
+    assert sum(len(v) for v in outs["pa"]) > 3000
