@@ -558,6 +558,22 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
 
 
 @numba.njit(cache=True)
+def _mod720(x):
+    """``x % 720.0`` (Python's float modulo, the same value bit for bit) without the
+    division for ``-720 < x < 1440``: there the result is ``x``, ``x - 720`` (exact) or
+    ``x + 720`` (the addition the modulo itself does)."""
+    if 0.0 < x < 720.0:
+        return x
+    if x == 0.0:
+        return 0.0
+    if 720.0 <= x < 1440.0:
+        return x - 720.0
+    if -720.0 < x < 0.0:
+        return x + 720.0
+    return x % 720.0
+
+
+@numba.njit(cache=True)
 def _merge_owner(theta, base, tdc, half, p_cyl, owner, p_out):
     """Owner (0-based) of each angle: the cylinder whose firing TDC is within ``half``
     (local angle ``mod(theta - base - tdc + 360, 720) - 360`` in [-half, half)), and its
@@ -565,7 +581,7 @@ def _merge_owner(theta, base, tdc, half, p_cyl, owner, p_out):
     for j in range(theta.shape[0]):
         o = 0
         for c in range(tdc.shape[0]):
-            local = ((theta[j] - base) - tdc[c] + 360.0) % 720.0 - 360.0
+            local = _mod720((theta[j] - base) - tdc[c] + 360.0) - 360.0
             if local >= -half and local < half:
                 o = c
                 break

@@ -252,3 +252,26 @@ def test_cycles_buffer_appends_keep_earlier_states_unchanged():
     np.testing.assert_array_equal(b3.values[:150], v1)
     np.testing.assert_array_equal(b1.values, v1)
     assert b0.length == 100 and b1.length == 150
+
+
+def test_mod720_is_the_float_modulo_bit_for_bit():
+    """The division-free modulo of the merge kernel against Python's ``%`` (and numba's),
+    across and beyond its fast range, at the range edges and for signed zeros."""
+    import numba
+
+    from crankpress.process.cycles import _mod720
+
+    @numba.njit
+    def numba_mod(x, out):
+        for i in range(x.shape[0]):
+            out[i] = x[i] % 720.0
+
+    rng = np.random.default_rng(13)
+    edges = [-1440.0, -720.0, -0.0, 0.0, 720.0, 1440.0, 2160.0]
+    x = np.concatenate([rng.uniform(-3000.0, 4000.0, 20000), edges,
+                        np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
+    got = np.array([_mod720(v) for v in x])
+    ref = np.array([v % 720.0 for v in x])
+    jit = np.empty_like(x)
+    numba_mod(x, jit)
+    assert got.tobytes() == ref.tobytes() == jit.tobytes()
