@@ -303,14 +303,19 @@ def _first_at_or_above(x, i_abs, step, n, strict):
 
 @numba.njit(cache=True)
 def _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, x0, f0):
-    """``p_out[j] = v[j] + (slope * ((i_abs + j) * step - x0) + f0)`` for ``lo <= j < hi``.
+    """``p_out[j] = v[j] + (slope * ((i_abs + j) * step - x0) + f0)`` for ``lo <= j < hi``;
+    returns whether any of those ``v[j]`` is NaN.
 
     Unsigned indices and the float index table ``index_f[j] = j`` keep the loop free of
     negative-index wraparound and int-to-float conversions, so LLVM vectorises it; the
     arithmetic is the same (integers below 2**53 are exact in float64).
     """
+    hole = False
     for j in range(np.uint64(lo), np.uint64(hi)):
-        p_out[j] = v[j] + (slope * ((i_abs_f + index_f[j]) * step - x0) + f0)
+        x = v[j]
+        hole |= x != x
+        p_out[j] = x + (slope * ((i_abs_f + index_f[j]) * step - x0) + f0)
+    return hole
 
 
 @numba.njit(cache=True)
@@ -327,18 +332,15 @@ def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, index_f):
     i_abs_f = float(i_abs)
     # piecewise: x <= xp[0] -> fp[0]; xp[k] <= x < xp[k+1] -> line k; x >= xp[-1] -> fp[-1]
     ja = _first_at_or_above(xp[0], i_abs, step, n, True)
-    _peg_segment(v, p_out, index_f, 0, ja, i_abs_f, step, 0.0, 0.0, fp[0])
+    hole = _peg_segment(v, p_out, index_f, 0, ja, i_abs_f, step, 0.0, 0.0, fp[0])
     lo = ja
     for k in range(m - 1):
         hi = max(lo, _first_at_or_above(xp[k + 1], i_abs, step, n, False))
         slope = (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k])
-        _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, xp[k], fp[k])
+        hole |= _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, xp[k], fp[k])
         lo = hi
-    _peg_segment(v, p_out, index_f, lo, n, i_abs_f, step, 0.0, 0.0, fp[m - 1])
-    hole = False
-    for j in range(np.uint64(n)):  # branch-free scan first: holes are rare
-        hole |= v[j] != v[j]
-    if hole:
+    hole |= _peg_segment(v, p_out, index_f, lo, n, i_abs_f, step, 0.0, 0.0, fp[m - 1])
+    if hole:  # (rare) where
         for j in range(n):
             if v[j] != v[j]:
                 return j
