@@ -623,9 +623,10 @@ def _engine_cycles(state: CyclesState, knots: dict, ks: list):
         kidx = np.arange(len(ks))
         xp, fp, vals = _knot_range(state, knots, c, lo0, hi0 + len(ks) - 1)
         _, ia, bad = _peg_batch(state, grid, c, a, rows, xp, fp, kidx, nkn, out=p_cyl[:, :, c])
-        fpl = fp.tolist()
+        # window w uses knots w .. w + nkn - 1: does any of them lack a value (NaN)?
+        knot_missing = (np.convolve(np.isnan(fp), np.ones(nkn), "valid") > 0).tolist()
         for w in range(len(ks)):
-            if reasons[w] is None and (bad[w] != -1 or any(v != v for v in fpl[w:w + nkn])):
+            if reasons[w] is None and (bad[w] != -1 or knot_missing[w]):
                 reasons[w] = _window_reason(c, al[w], al[w] + CYCLE_DEG - s, bad[w], ia[w], shift, s,
                                             vals[w:w + nkn])
     tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
