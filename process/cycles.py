@@ -340,7 +340,7 @@ def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, index_f):
         hole |= _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, xp[k], fp[k])
         lo = hi
     hole |= _peg_segment(v, p_out, index_f, lo, n, i_abs_f, step, 0.0, 0.0, fp[m - 1])
-    if hole:  # (rare) where
+    if hole:  # where (rare)
         for j in range(n):
             if v[j] != v[j]:
                 return j
