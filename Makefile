@@ -1,16 +1,24 @@
 # Two entry points on a fresh machine:  make demo  (the main job)  and  make test.
-# Both create .venv and install crankpress with its test extra the first time.
+# Both create .venv the first time and install exactly the versions in requirements.lock
+# (every dependency, the test and lint tools included), then crankpress itself, editable.
+#   make lock         re-resolve requirements.lock from the ranges in pyproject.toml
+#   make test-latest  the suite against the newest versions the ranges allow (.venv-latest)
+#   make lint         ruff: lint and import order
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+LATEST := .venv-latest
+UV_VERSION := 0.13.15
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test lint bench lock test-latest clean-venv
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
+	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --no-deps -r requirements.lock
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
 	touch $(STAMP)
 
@@ -20,8 +28,29 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
+# uv resolves for every Python >= 3.10 at once (markers in the file); pip installs it.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install --quiet uv==$(UV_VERSION)
+	.venv-lock/bin/uv pip compile pyproject.toml --extra test --extra lint --extra tdms \
+		--universal --python-version 3.10 --no-header --upgrade -o requirements.lock
+	rm -rf .venv-lock
+
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[test,lint,tdms]'
+	$(LATEST)/bin/python -m pip list --format=freeze | grep -iE '^(numpy|scipy|numba|llvmlite|mcap|rerun-sdk|protobuf|zstandard|python-can|npTDMS|pytest|hypothesis)=='
+	$(LATEST)/bin/rerun analytics disable >/dev/null 2>&1 || true
+	$(LATEST)/bin/python -m pytest
+
 clean-venv:
-	rm -rf $(VENV)
+	rm -rf $(VENV) $(LATEST)

@@ -32,3 +32,18 @@ def test_help_of_every_command(cmd):
     assert out.returncode == 0, out.stderr
     assert "usage: crankpress" in out.stdout
     assert len(out.stdout) > 300  # an explanation, not just a usage line
+
+
+def test_wheel_carries_the_licence(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(tmp_path), str(ROOT)],
+        capture_output=True, text=True,
+    )
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    (wheel,) = tmp_path.glob("crankpress-*.whl")
+    zf = zipfile.ZipFile(wheel)
+    meta = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
+    text = zf.read(meta).decode()
+    assert "License-Expression: Apache-2.0" in text
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in zf.namelist())
+    assert "Apache License" in (ROOT / "LICENSE").read_text()[:200]
