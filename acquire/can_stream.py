@@ -82,11 +82,18 @@ class ToothStreamDecoder:
 
     Examples
     --------
+    Five revolutions of a 60-2 wheel at 1000 rpm, as the simulated ECU sends them (on a
+    live bus the loop is ``for msg in bus:``):
+
+    >>> from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, constant_speed_tooth_times
+    >>> frames = SimEcu(*constant_speed_tooth_times(1000.0, 5, ToothWheelConfig())).frames()
     >>> dec = ToothStreamDecoder(FrameLayout(), bus_channel="vcan0")
     >>> out = []
-    >>> for msg in bus:                     # doctest: +SKIP
+    >>> for msg in frames:
     ...     out += dec.feed_message(msg)
-    >>> out += dec.finish()                 # doctest: +SKIP
+    >>> out += dec.finish()
+    >>> [type(b).__name__ for b in out], dec.counts["teeth"], dec.counts["lost_teeth"]
+    (['ToothBlock', 'ToothBlock', 'CanFrameBlock'], 290, 0)
     """
 
     def __init__(self, layout: FrameLayout | None = None, *, bus_channel: str = "can0",

@@ -22,18 +22,22 @@ def _default_output(args) -> Path:
 
 def add_layout_arguments(p) -> None:
     """The CAN tooth-stream options shared by ``record --source can`` and ``import``."""
+    from .can_frames import FrameLayout
+
     g = p.add_argument_group("CAN tooth stream (--source can, CAN log import)")
-    g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=0x3A0,
-                   help="identifier of the tooth frames (default 0x3A0)")
-    g.add_argument("--status-id", type=lambda s: int(s, 0), default=0x3A1,
-                   help="identifier of the status frame (default 0x3A1)")
+    g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=FrameLayout.tooth_id,
+                   help=f"identifier of the tooth frames (default 0x{FrameLayout.tooth_id:X})")
+    g.add_argument("--status-id", type=lambda s: int(s, 0), default=FrameLayout.status_id,
+                   help=f"identifier of the status frame (default 0x{FrameLayout.status_id:X})")
     g.add_argument("--extended-id", action="store_true", help="the stream uses 29-bit identifiers")
     g.add_argument("--fd", action="store_true", help="CAN FD variant of the layout (64-byte tooth frames)")
     g.add_argument("--timer-hz", type=float, help="device timer frequency, Hz (default: from the status frame)")
-    g.add_argument("--wheel", default="crank", help="wheel name in the recording (default crank)")
+    g.add_argument("--wheel", default=FrameLayout.channel, help="wheel name in the recording (default %(default)s)")
 
 
 def add_record(sub) -> None:
+    from .sim.config import AdcConfig
+
     p = sub.add_parser(
         "record",
         help="record a test point (or a coast-down) into an MCAP file",
@@ -58,7 +62,9 @@ def add_record(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulator seed; the same seed gives the same file (default 0)")
     p.add_argument("--coast-down", action="store_true", help="record the encoder coast-down rig instead of the engine")
     p.add_argument("--config", type=Path, help="simulator parameters (TOML; see `crankpress sim-config`)")
-    p.add_argument("--sample-rate", type=float, help="ADC sample rate per channel, S/s (default 100000, max 2.5e6)")
+    p.add_argument("--sample-rate", type=float,
+                   help=f"ADC sample rate per channel, S/s (default: the --config file's, else "
+                        f"{AdcConfig.sample_rate_hz:g}; max 2.5e6)")
     p.add_argument("-o", "--output", type=Path, help="output .mcap (default: recordings/<test point>.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -56,9 +56,19 @@ class Recorder:
 
     Examples
     --------
-    >>> with Recorder("run.mcap", metadata={"test_point": {"speed_rpm": 1000}}) as rec:
+    >>> import tempfile
+    >>> from crankpress.acquire.reader import open_recording
+    >>> from crankpress.acquire.sim.testbed import SimTestBed
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> path = Path(tmp.name) / "run.mcap"
+    >>> source = SimTestBed(cycles=2)
+    >>> with Recorder(path, metadata={"test_point": {"speed_rpm": 1000}}) as rec:
     ...     for block in source.blocks():
     ...         rec.write(block)
+    >>> run = open_recording(path)
+    >>> run.metadata["test_point"], [t.topic for t in run.topics() if t.topic.startswith("/raw/")]
+    ({'speed_rpm': 1000}, ['/raw/adc', '/raw/encoder/deg', '/raw/encoder/rev'])
+    >>> tmp.cleanup()
     """
 
     def __init__(

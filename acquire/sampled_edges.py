@@ -95,8 +95,11 @@ def extract_edges(x, sample_rate_hz: float, low: float, high: float, *, level=No
 
     Examples
     --------
+    A 1 kHz sine sampled at 100 kS/s rises through zero at ``(2 pi k - 0.3) / (2 pi 1e3)`` s;
+    the edge times are interpolated between the samples around each crossing:
+
     >>> t = np.arange(1000) / 1e5
-    >>> x = np.sign(np.sin(2 * np.pi * 1e3 * t + 0.3))
+    >>> x = np.sin(2 * np.pi * 1e3 * t + 0.3)
     >>> extract_edges(x, 1e5, -0.5, 0.5)[:2]
     array([0.00095225, 0.00195225])
     """

@@ -43,6 +43,8 @@ def _point(text: str) -> tuple:
 
 
 def add_demo(sub) -> None:
+    from .model.ragd import RagdConfig
+
     p = sub.add_parser(
         "demo",
         help="the whole job on the simulated test bed: record, calibrate, process, train, evaluate, view",
@@ -66,7 +68,7 @@ def add_demo(sub) -> None:
                    metavar="RPM/NM", help="test points; the model is trained at the first (default 1000/10 1000/20 1500/10)")
     p.add_argument("--effort", choices=sorted(EFFORT), default="normal",
                    help="epochs and cycles: quick, normal (default), thorough")
-    p.add_argument("--seed", type=int, default=0, help="simulator and weight seed (default 0)")
+    p.add_argument("--seed", type=int, default=RagdConfig.seed, help="simulator and weight seed (default %(default)s)")
     p.add_argument("--out-dir", type=Path, default=Path("recordings/demo"), help="where recordings and models go")
     p.add_argument("--viewer", nargs="+", metavar=("MODE", "ARG"), default=None,
                    help="spawn | connect [URL] | save FILE.rrd | none (default: save OUT_DIR/demo.rrd, "

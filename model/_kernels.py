@@ -1,7 +1,7 @@
 """Numba kernels of the trainers: one RTRL/RAGD step and the presentation loop.
 
 Arrays only, no Python objects. The public wrappers live in :mod:`crankpress.model.ragd`
-and :mod:`crankpress.model.baselines`. Notation (method.md section 7): ``x`` regressor,
+and :mod:`crankpress.model.baselines`. Notation (docs/method.md section 7): ``x`` regressor,
 ``h`` hidden activations, ``hp = h (1 - h)`` their slopes, ``c_k = sum_j V_j hp_j
 W[j, fb + k - 1]`` the sensitivity of ``y(t)`` to ``y(t-k)``; ``DV``, ``DW`` ring buffers
 of the last ``l`` total derivatives ``dy/dV``, ``dy/dW``; ``pos`` the ring slot of

@@ -6,7 +6,7 @@ shape ``(n_cycles, samples_per_cycle)`` from inputs of shape
 
 (a) :func:`train_teacher_forced` - the same NARX network trained series-parallel (the
     measured target is fed back during training), then run closed loop.
-(b) :class:`PhysicalInverse` - the slider-crank torque equation (method.md section 5)
+(b) :class:`PhysicalInverse` - the slider-crank torque equation (docs/method.md section 5)
     solved for the firing cylinder's pressure, Tikhonov-regularised near TDC.
 (c) :class:`AverageCycle` - the training set's average cycle, repeated.
 """

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 from pathlib import Path
 
@@ -20,7 +21,16 @@ def _inputs(text: str) -> tuple:
     return names
 
 
+def _default(func, name: str):
+    """Default of the keyword ``name`` of ``func``, so a CLI default cannot drift from the code."""
+    return inspect.signature(func).parameters[name].default
+
+
 def add_train(sub) -> None:
+    from .narx import NarxConfig
+    from .ragd import RagdConfig
+    from .workflow import Split
+
     p = sub.add_parser(
         "train",
         help="train the NARX network by RAGD (and the baselines) on a processed recording",
@@ -46,22 +56,28 @@ def add_train(sub) -> None:
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure); default alpha,omega")
-    p.add_argument("--hidden", type=int, default=24, help="hidden neurons (default 24)")
-    p.add_argument("--input-delay", type=int, default=6, help="input delays d (default 6)")
-    p.add_argument("--output-delay", type=int, default=6, help="fed-back output delays l (default 6)")
-    p.add_argument("--epochs", type=int, default=1000, help="epochs (default 1000)")
-    p.add_argument("--train-cycles", type=int, default=100,
-                   help="training cycles (default 100); with --schedule repeat they are the one block of every epoch")
-    p.add_argument("--schedule", choices=("repeat", "rotate"), default="rotate",
-                   help="rotate (default): epoch e presents block e mod n_blocks of the training cycles, blocks "
+    p.add_argument("--hidden", type=int, default=NarxConfig.n_hidden, help="hidden neurons (default %(default)s)")
+    p.add_argument("--input-delay", type=int, default=NarxConfig.input_delay,
+                   help="input delays d (default %(default)s)")
+    p.add_argument("--output-delay", type=int, default=NarxConfig.output_delay,
+                   help="fed-back output delays l (default %(default)s)")
+    p.add_argument("--epochs", type=int, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
+    p.add_argument("--train-cycles", type=int, default=_default(Split.sequential, "n_train"),
+                   help="training cycles (default %(default)s); with --schedule repeat they are the one block of "
+                        "every epoch")
+    p.add_argument("--schedule", choices=("repeat", "rotate"), default=RagdConfig.block_schedule,
+                   help="rotate: epoch e presents block e mod n_blocks of the training cycles, blocks "
                         "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
-                        "--train-cycles 10); see docs/results.md for both")
-    p.add_argument("--block-cycles", type=int, default=10, help="cycles per block with --schedule rotate (default 10)")
-    p.add_argument("--val-cycles", type=int, default=40, help="validation cycles for epoch selection (default 40)")
-    p.add_argument("--gap", type=int, default=10,
-                   help="cycles left out between validation and the unseen test cycles (default 10)")
-    p.add_argument("--mu", type=float, default=10.0, help="RAGD normalisation constant mu (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
+                        "--train-cycles 10); default %(default)s; see docs/results.md for both")
+    p.add_argument("--block-cycles", type=int, default=RagdConfig.cycles_per_epoch,
+                   help="cycles per block with --schedule rotate (default %(default)s)")
+    p.add_argument("--val-cycles", type=int, default=_default(Split.sequential, "n_val"),
+                   help="validation cycles for epoch selection (default %(default)s)")
+    p.add_argument("--gap", type=int, default=_default(Split.sequential, "gap"),
+                   help="cycles left out between validation and the unseen test cycles (default %(default)s)")
+    p.add_argument("--mu", type=float, default=RagdConfig.mu_v,
+                   help="RAGD normalisation constant mu, of V and W (default %(default)s)")
+    p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     from ..viz.commands import add_viewer_argument
@@ -233,6 +249,9 @@ def run_predict(args) -> int:
 
 
 def add_study(sub) -> None:
+    from .study import StudySettings
+
+    s = StudySettings
     p = sub.add_parser(
         "study",
         help="reproduce the paper's study on the simulated test bed and write docs/results.md",
@@ -252,16 +271,20 @@ def add_study(sub) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("-o", "--output", type=Path, default=Path("docs/results.md"), help="report (default docs/results.md)")
-    p.add_argument("--work-dir", type=Path, default=Path("recordings/study"),
-                   help="folder of the recordings (default recordings/study; existing files are reused)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default 1000)")
-    p.add_argument("--cycles", type=int, default=None, help="cycles per recorded test point (default 400)")
+    # --epochs, --cycles, --train-cycles, --seeds default to None ("not given"), so that --quick can
+    # supply its own values; without --quick the StudySettings defaults named in the help apply.
+    p.add_argument("-o", "--output", type=Path, default=Path(s.output), help="report (default %(default)s)")
+    p.add_argument("--work-dir", type=Path, default=Path(s.work_dir),
+                   help="folder of the recordings (default %(default)s; existing files are reused)")
+    p.add_argument("--epochs", type=int, default=None, help=f"epochs of every training run (default {s.epochs})")
+    p.add_argument("--cycles", type=int, default=None, help=f"cycles per recorded test point (default {s.cycles})")
     p.add_argument("--train-cycles", type=int, default=None,
-                   help="single-point training cycles, presented in rotating blocks of 10 (default 100)")
+                   help=f"single-point training cycles, presented in rotating blocks of {s.block_cycles} "
+                        f"(default {s.train_cycles})")
     p.add_argument("--seeds", type=lambda t: tuple(int(x) for x in t.split(",")), default=None,
-                   help="seeds of the spread of the key rows, comma list (default 0,1,2,3,4,5)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes, each single-threaded (default 2)")
+                   help=f"seeds of the spread of the key rows, comma list (default {','.join(map(str, s.seeds))})")
+    p.add_argument("--jobs", type=int, default=s.jobs,
+                   help="worker processes, each single-threaded (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_study_cmd)

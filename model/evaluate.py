@@ -1,4 +1,4 @@
-"""Per cycle and cylinder accuracy of a reconstructed pressure (method.md section 8).
+"""Per cycle and cylinder accuracy of a reconstructed pressure (docs/method.md section 8).
 
 The merged trace is split back into cylinders by the 240 deg windows centred on each
 firing TDC. For every cycle and cylinder: Pmax error (% of measured Pmax), error of the

@@ -7,9 +7,20 @@ exactly two float64 arrays ``W`` and ``V``, written and read with
 
 Example
 -------
->>> from crankpress.model.io import save_model, load_model        # doctest: +SKIP
->>> json_path = save_model("runs/narx_1000rpm", model, provenance={"recording": "..."})
+>>> import tempfile
+>>> import numpy as np
+>>> from crankpress.model.io import save_model, load_model
+>>> from crankpress.model.narx import NarxConfig, Scaling, init_model
+>>> u = np.sin(np.linspace(0, 20, 200))[:, None]
+>>> model = init_model(NarxConfig(n_hidden=3), Scaling.fit(u, np.cos(np.linspace(0, 20, 200))), seed=0)
+>>> tmp = tempfile.TemporaryDirectory()
+>>> json_path = save_model(Path(tmp.name) / "narx_1000rpm", model, provenance={"recording": "run.mcap"})
+>>> json_path.name, sorted(p.name for p in json_path.parent.iterdir())
+('narx_1000rpm.json', ['narx_1000rpm.json', 'narx_1000rpm.npz'])
 >>> model2 = load_model(json_path)
+>>> np.array_equal(model2.W, model.W) and np.array_equal(model2.V, model.V)
+True
+>>> tmp.cleanup()
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The NARX network of method.md section 6 and its closed-loop prediction kernel.
+"""The NARX network of docs/method.md section 6 and its closed-loop prediction kernel.
 
 Regressor at step ``t`` for ``n_inputs`` exogenous inputs, input delay ``d`` and
 output delay ``l``::

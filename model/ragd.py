@@ -1,4 +1,4 @@
-"""RAGD: fully recurrent training of the NARX network (method.md section 7).
+"""RAGD: fully recurrent training of the NARX network (docs/method.md section 7).
 
 Online, per sample: RTRL total derivatives of the closed-loop output (the path through
 the fed-back outputs included), the hybrid BP/RTRL switch ``beta`` (separately for V and
@@ -10,9 +10,22 @@ validation cycles and the best epoch is returned.
 
 Example
 -------
->>> from crankpress.model.ragd import RagdConfig, train_ragd          # doctest: +SKIP
->>> result = train_ragd(u_train, d_train, u_val, d_val, RagdConfig(n_epochs=100))
->>> result.model, result.best_epoch, result.curves["val_pmax_abs_pct"]
+A toy target (three pressure peaks per 720 deg cycle, the cycle gain varying) learnt
+from its own derivative by a small network in five epochs:
+
+>>> import numpy as np
+>>> from crankpress.model.narx import NarxConfig
+>>> from crankpress.model.ragd import RagdConfig, train_ragd
+>>> th = np.arange(-120, 600)
+>>> peak = np.exp(-0.5 * ((th % 240 + 120) % 240 - 120 - 15) ** 2 / 200)
+>>> d = 1 + 10 * (1 + 0.1 * np.sin(np.arange(4))[:, None]) * peak     # (4 cycles, 720) bar
+>>> u = np.gradient(d, axis=1)[..., None]                           # (4, 720, 1)
+>>> result = train_ragd(u[:2], d[:2], u[2:], d[2:], RagdConfig(n_epochs=5, cycles_per_epoch=2),
+...                     NarxConfig(n_hidden=3, input_delay=2, output_delay=2))
+>>> result.curves["val_pmax_abs_pct"].shape, 1 <= result.best_epoch <= 5
+((5,), True)
+>>> bool(result.curves["val_rmse_bar"][-1] < result.curves["val_rmse_bar"][0])
+True
 """
 
 from __future__ import annotations
@@ -53,8 +66,9 @@ class RagdConfig:
     cycles_per_epoch : int
         Cycles per block.
     block_schedule : {"repeat", "rotate"}
-        ``"repeat"``: the first block every epoch (the paper); ``"rotate"``: epoch ``e``
-        presents block ``e mod n_blocks`` of the training cycles.
+        ``"rotate"``: epoch ``e`` presents block ``e mod n_blocks`` of the training cycles;
+        ``"repeat"``: the first block every epoch. With one block of training cycles (the
+        paper's 10) the two are the same.
     selection : {"pmax_theta", "mse"}
         Best-epoch criterion on the validation cycles: mean |Pmax err| % + mean |theta err|
         deg, or the MSE (bar^2) over the whole trace.
@@ -73,9 +87,9 @@ class RagdConfig:
     eps_switch: float = 0.01
     dead_zone_bar: float = 0.0
     jacobian_clip: float = 1.0e3
-    n_epochs: int = 500
+    n_epochs: int = 1000
     cycles_per_epoch: int = 10
-    block_schedule: str = "repeat"
+    block_schedule: str = "rotate"
     selection: str = "pmax_theta"
     init_w_range: float = 0.5
     init_v_range: float = 0.1

@@ -658,7 +658,7 @@ def write_report(study) -> str:
     L.append("")
 
     L.append(_multi_seed_section(study))
-    L.append("## The paper's figures (method.md section 9), for comparison\n")
+    L.append("## The paper's figures (docs/method.md section 9), for comparison\n")
     L.append(PAPER_TABLE)
 
     L.append("## Settings\n")

@@ -1,6 +1,6 @@
 """Training data on the 1 deg grid: merging, synthesised acceleration, cycle cutting.
 
-Array-only helpers (method.md sections 4 and 5) plus :func:`sim_dataset`, a development
+Array-only helpers (docs/method.md sections 4 and 5) plus :func:`sim_dataset`, a development
 helper that runs the simulated test bed and returns plain arrays (the simulator is
 imported lazily; nothing else in the model stage knows about it).
 """
@@ -35,7 +35,7 @@ def merge_cylinders(pressure_bar, theta_deg, firing_tdc_deg=FIRING_TDC_DEG) -> n
 def synthesised_acceleration_rad_s2(pressure_bar, theta_deg, geometry: EngineGeometry | None = None,
                                     inertia_kg_m2: float = 0.15,
                                     crankcase_bar: float = 1.0) -> np.ndarray:
-    """``alpha = sum_c T_gas,c / I_c`` from the cylinder pressures (method.md section 5).
+    """``alpha = sum_c T_gas,c / I_c`` from the cylinder pressures (docs/method.md section 5).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Encoder calibration from a coast-down recording (method.md section 3).
+"""Encoder calibration from a coast-down recording (docs/method.md section 3).
 
 The degree marks are not equally spaced; each carries a fixed angular error that repeats
 every revolution. On the coast-down rig (a disc of known inertia coasting to rest under

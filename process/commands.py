@@ -90,7 +90,9 @@ def add_process(sub) -> None:
     p.add_argument("--encoder", type=Path, help="encoder calibration (.json from `crankpress calibrate`); "
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
     p.add_argument("-o", "--output", type=Path, help="derived recording (default: <input>_processed.mcap)")
-    p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default 1)")
+    # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
+    # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
+    p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
     p.add_argument("--tooth-calibration", type=Path,
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")

@@ -1,4 +1,4 @@
-"""Firing TDC, cycle segmentation, two-BDC pegging and the merged trace (method.md 4).
+"""Firing TDC, cycle segmentation, two-BDC pegging and the merged trace (docs/method.md 4).
 
 Input: the trigger-frame grids of :mod:`.pressure`. Steps:
 

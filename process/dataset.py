@@ -72,7 +72,7 @@ class CycleSet:
                         None if self.time_s is None else self.time_s[idx])
 
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
-        """Crank acceleration synthesised from the measured pressures (method.md 5), (n, N)."""
+        """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N)."""
         from .pipeline import PipelineConfig
         from .synthesis import inertia_from_metadata, synthesised_acceleration_rad_s2
 

@@ -1,4 +1,4 @@
-"""ADC samples -> uniform crank-angle grids (trigger frame), method.md section 4.
+"""ADC samples -> uniform crank-angle grids (trigger frame), docs/method.md section 4.
 
 Both the ADC and the encoder counters start at the same trigger (the first 1-ppr edge),
 so ADC sample ``n`` is at ``t = n / fs`` on the counters' time axis. Every fine-track
@@ -21,7 +21,7 @@ Two grids are produced:
   zero-phase windowed-sinc FIR (Kaiser, cut-off ``grid_cutoff`` of the grid's Nyquist,
   0.8 by default = 0.4 cycles/deg = 2.4 kHz at 1000 rpm, 4.8 kHz at 2000 rpm) and
   decimated. The cut-off is an order (angle-domain) cut-off, well above the ~1 kHz
-  below which method.md warns that Pmax and its location visibly change; the measured
+  below which docs/method.md warns that Pmax and its location visibly change; the measured
   effect is in docs/processing-pressure.md.
 
 The fine grid is written into an append-only channel-major store (:class:`FineStore`,

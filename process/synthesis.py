@@ -1,4 +1,4 @@
-"""Synthesised crank acceleration from cylinder pressure (method.md section 5).
+"""Synthesised crank acceleration from cylinder pressure (docs/method.md section 5).
 
 Each cylinder's gas torque ``T_c = (P_c - p_crankcase) A dx/dtheta(theta - tdc_c)`` -
 exact slider-crank (:meth:`~crankpress.engine.EngineGeometry.dx_dtheta_m_per_rad`) or

@@ -292,9 +292,21 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
 
     Examples
     --------
+    The tooth blocks of five revolutions at 1000 rpm (simulated ECU, decoded CAN frames);
+    the first revolution before the gap and the last, unfinished one are not put out:
+
+    >>> from crankpress.acquire.can_stream import ToothStreamDecoder
+    >>> from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, constant_speed_tooth_times
+    >>> frames = SimEcu(*constant_speed_tooth_times(1000.0, 5, ToothWheelConfig())).frames()
+    >>> dec = ToothStreamDecoder()
+    >>> blocks = [b for msg in frames for b in dec.feed_message(msg)] + dec.finish()
+    >>> tooth_blocks = [b for b in blocks if isinstance(b, ToothBlock)]
     >>> st = teeth_init()
-    >>> for blk in tooth_blocks:                          # doctest: +SKIP
+    >>> for blk in tooth_blocks:
     ...     st, revs = teeth_step(st, blk)
+    ...     print(revs.index, revs.valid, revs.n_marks)
+    [0 1] [ True  True] [58 58]
+    [2] [ True] [58]
     """
     state = _check_block(state, block)
     n = len(block)
