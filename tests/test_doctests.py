@@ -26,9 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
 #: Modules whose examples are known not to run yet, with the reason (reviewed, not silent).
-KNOWN_FAILING = {
-    "crankpress.viz.log_blocks": "BlockLogger example uses undefined `rec`/`blocks`; fix with the rerun port of viz/",
-}
+KNOWN_FAILING: dict[str, str] = {}
 
 
 def installed_packages() -> list[str]:

@@ -136,6 +136,9 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         last complete cycle is in view while the next one is still being processed).
     timeline : str
         Timeline selected when the viewer opens (``crank_angle``, ``epoch`` for a training run).
+        Whether the time cursor follows the newest data is not part of a blueprint since
+        rerun-sdk 0.45: a live viewer follows by default, and
+        :func:`crankpress.viz.stream.open_viewer` asks it to with ``rerun.Viewer.set_time``.
 
     Returns
     -------
@@ -168,7 +171,7 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         ))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
-        rrb.TimePanel(timeline=timeline, play_state="following"),
+        rrb.TimePanel(timeline=timeline),  # no play_state (removed in rerun-sdk 0.45), see open_viewer
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False,

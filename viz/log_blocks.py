@@ -139,10 +139,17 @@ class BlockLogger:
 
     Examples
     --------
-    >>> rec = rr.RecordingStream("crankpress")            # doctest: +SKIP
+    >>> rec = rr.RecordingStream("crankpress")
+    >>> sink = rec.memory_recording()                # or rec.save("run.rrd"), rec.connect_grpc(url)
     >>> log = BlockLogger(rec)
-    >>> for block in blocks: log(block)
-    >>> log.flush()
+    >>> for block in [B.Setpoint(0.0, 1000.0, 10.0)]:  # the recorder's, pipeline's or a file's blocks
+    ...     log(block)
+    >>> log.flush()                                  # sends what is buffered, styles each new path
+    >>> sorted(log.style.done)
+    ['/testbed/setpoint/load_nm', '/testbed/setpoint/speed_rpm']
+    >>> rec.flush(); rrd = sink.drain_as_bytes()     # the .rrd bytes
+    >>> rrd.startswith(b"RRF")                      # an RRD stream
+    True
     """
 
     def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,

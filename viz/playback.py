@@ -136,4 +136,5 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
             from ..model.predict import reconstruct
             viewer.call(log_reconstruction, **reconstruct(model, derived))
     summary.viewer_errors = list(viewer.errors)
+    summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary

@@ -5,15 +5,23 @@ listening at the URL, an unwritable file), reports it, and hands back a *disable
 :class:`Viewer` whose listener does nothing, so recording, processing and training go on.
 Nothing listens on anything but 127.0.0.1: a spawned viewer is started with
 ``--bind 127.0.0.1`` (the viewer's own default is 0.0.0.0), and this module never serves.
+
+A live viewer (``spawn``, ``connect``) follows the newest data: since rerun-sdk 0.45 the
+play state is no longer part of the blueprint, so :func:`open_viewer` asks the viewer
+itself (``rerun.Viewer.set_time(play_state="following")``, the viewer-control API) once the
+recording shows up there, in a background thread. A server that takes no viewer commands
+(``rerun --serve-grpc``, ``rerun --save``) only leaves a note in :attr:`Viewer.notes`.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -32,6 +40,8 @@ DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
 BIND_ADDRESS = "127.0.0.1"
 APPLICATION_ID = "crankpress"
 _URL_SCHEMES = ("rerun", "rerun+http", "rerun+https")
+#: How long a live viewer is given to show a new recording before crankpress stops asking it to follow, s.
+FOLLOW_WAIT_S = 15.0
 
 
 @dataclass(frozen=True)
@@ -80,14 +90,19 @@ class Viewer:
     spec : ViewerSpec
     errors : list of str
         What went wrong, in order (opening, logging, closing).
+    notes : list of str
+        What did not work but changes nothing logged (e.g. a server that does not take
+        the "follow the newest data" request).
     """
 
     def __init__(self, rec, spec: ViewerSpec, errors=None, warn=None):
         self.rec = rec
         self.spec = spec
         self.errors = list(errors or [])
+        self.notes: list[str] = []
         self._warn = warn if warn is not None else _stderr
         self._loggers = []
+        self._follower: threading.Thread | None = None
 
     @property
     def enabled(self) -> bool:
@@ -146,8 +161,15 @@ class Viewer:
                     self.fail("flushing the last values", exc)
         self._loggers = []
         rec, self.rec = self.rec, None
-        if rec is None:
-            return
+        try:
+            if rec is not None:
+                self._close_stream(rec, timeout_s)
+        finally:
+            follower, self._follower = self._follower, None
+            if follower is not None:  # normally long done: it only waits for the recording to show up
+                follower.join(timeout=min(timeout_s, 2.0))
+
+    def _close_stream(self, rec, timeout_s: float) -> None:
         try:
             rec.flush(timeout_sec=timeout_s)
         except Exception as exc:
@@ -218,8 +240,61 @@ def spawn_viewer(port: int = DEFAULT_PORT, wait_s: float = 10.0) -> subprocess.P
         if port_open(BIND_ADDRESS, port, timeout_s=0.2):
             return proc
         time.sleep(0.1)
-    proc.terminate()
+    _terminate(proc)
     raise RuntimeError(f"the viewer did not listen on {BIND_ADDRESS}:{port} within {wait_s:g} s")
+
+
+def follow_live(url: str, recording_id: str, timeline: str | None = None, *,
+                wait_s: float = FOLLOW_WAIT_S) -> str | None:
+    """Ask the viewer at ``url`` to follow the newest data of recording ``recording_id``.
+
+    Waits (at most ``wait_s``) until the viewer has the recording, then sets its play state
+    to "following" on ``timeline`` (``None``: the viewer's active timeline). This is the
+    rerun-sdk >= 0.45 replacement of ``rrb.TimePanel(play_state="following")``.
+
+    Returns
+    -------
+    str or None
+        ``None`` when the viewer follows; otherwise why not (never raises).
+    """
+    try:
+        client = rr.Viewer.connect(url)
+        deadline = time.monotonic() + wait_s
+        while True:
+            store = next((r.store_id for r in client.get_state().recordings
+                          if r.store_id.startswith("Recording:") and r.store_id.endswith(f":{recording_id}")), None)
+            if store is not None:
+                break
+            if time.monotonic() > deadline:
+                return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
+            time.sleep(0.2)
+        client.set_time(timeline, play_state="following", recording=store)
+    except Exception as exc:  # noqa: BLE001 - a proxy or an older viewer: nothing logged is affected
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return f"the viewer at {url} did not take the request to follow the newest data ({first})"
+    return None
+
+
+def _start_follower(viewer: Viewer, url: str, recording_id: str, timeline: str | None) -> None:
+    def run() -> None:
+        note = follow_live(url, recording_id, timeline)
+        if note is not None:
+            viewer.notes.append(note)
+
+    viewer._follower = threading.Thread(target=run, name="crankpress-viewer-follow", daemon=True)
+    viewer._follower.start()
+
+
+def _terminate(proc: subprocess.Popen) -> None:
+    """Stop a viewer started by :func:`spawn_viewer`: the ``rerun`` on PATH is a Python shim that
+    runs the real binary as its child, so the whole (new) session's process group is signalled."""
+    try:
+        if hasattr(os, "killpg"):
+            os.killpg(proc.pid, signal.SIGTERM)  # start_new_session: the group id is the shim's pid
+        else:  # pragma: no cover - Windows
+            proc.terminate()
+    except OSError:
+        pass
 
 
 def _connect_target(url: str) -> tuple[str, int]:
@@ -229,7 +304,7 @@ def _connect_target(url: str) -> tuple[str, int]:
 
 
 def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recording_name: str | None = None,
-                blueprint=None, warn=None) -> Viewer:
+                blueprint=None, follow: bool = True, warn=None) -> Viewer:
     """Open the stream ``spec`` asks for; a failure gives a disabled :class:`Viewer`.
 
     Parameters
@@ -241,6 +316,9 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
         Shown in the viewer's recording list (e.g. the .mcap file name).
     blueprint : rerun.blueprint.Blueprint, optional
         Sent as the active and default blueprint.
+    follow : bool
+        For ``spawn`` / ``connect``: ask the viewer to follow the newest data (on the
+        blueprint's timeline), see :func:`follow_live`. A failure is only a note.
     warn : callable, optional
         ``warn(message)`` for failures; default prints to stderr.
 
@@ -252,7 +330,9 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
     viewer = Viewer(None, spec, warn=warn)
     if spec.mode == "none":
         return viewer
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    recording_id = str(uuid.uuid4())
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    url = None
     try:
         if spec.mode == "save":
             rec.save(spec.target)
@@ -260,10 +340,12 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
             host, port = _connect_target(spec.target)
             if not port_open(host, port):
                 raise RuntimeError(f"no viewer is listening at {spec.target} (start one with `rerun`)")
-            rec.connect_grpc(spec.target)
+            url = spec.target
+            rec.connect_grpc(url)
         elif spec.mode == "spawn":
             spawn_viewer(DEFAULT_PORT)
-            rec.connect_grpc(f"rerun+http://{BIND_ADDRESS}:{DEFAULT_PORT}/proxy")
+            url = f"rerun+http://{BIND_ADDRESS}:{DEFAULT_PORT}/proxy"
+            rec.connect_grpc(url)
         if recording_name:
             rec.send_recording_name(recording_name)
         if blueprint is not None:
@@ -272,4 +354,12 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
         viewer.fail(f"{spec.mode} {spec.target or ''}".strip(), exc)
         return viewer
     viewer.rec = rec
+    if follow and url is not None:
+        _start_follower(viewer, url, recording_id, _blueprint_timeline(blueprint))
     return viewer
+
+
+def _blueprint_timeline(blueprint) -> str | None:
+    """The timeline a blueprint's time panel selects, if it says (``rrb.TimePanel(timeline=...)``)."""
+    timeline = getattr(getattr(blueprint, "time_panel", None), "timeline", None)
+    return timeline if isinstance(timeline, str) else None
