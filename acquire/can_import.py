@@ -8,8 +8,8 @@ vehicle log carries hundreds - are skipped and only counted.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder
@@ -95,7 +95,7 @@ class CanToothSource(Source):
                 "--help` lists the interfaces python-can knows)") from exc
 
     @classmethod
-    def from_args(cls, args) -> "CanToothSource":
+    def from_args(cls, args) -> CanToothSource:
         if not args.interface or args.channel is None:
             raise SourceError("--source can needs --interface NAME and --channel CH")
         return cls(args.interface, args.channel, layout=layout_from_args(args),

@@ -23,8 +23,7 @@ import numba
 import numpy as np
 
 from .blocks import CanFrameBlock, Marker, ToothBlock
-from .can_frames import (CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd,
-                         unpack_status)
+from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
 from .sources import SourceError
 
 __all__ = ["ToothStreamDecoder", "FAULT_KINDS"]

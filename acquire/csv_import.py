@@ -8,8 +8,8 @@ extracted as for TDMS (:mod:`crankpress.acquire.sampled_edges`).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 

@@ -13,8 +13,8 @@ package or the NI driver is missing, :class:`NidaqmxSource` fails with one clear
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 
@@ -65,7 +65,7 @@ class DaqmxConfig:
     buffer_s: float = 10.0
 
     @classmethod
-    def from_toml(cls, path) -> "DaqmxConfig":
+    def from_toml(cls, path) -> DaqmxConfig:
         """Read ``[trigger]``, ``[[counter]]`` and ``[analog]`` (+ ``[[analog.channel]]``)."""
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -211,7 +211,7 @@ class NidaqmxSource(Source):
         try:
             import nidaqmx  # noqa: F401
             from nidaqmx.system import System
-            System.local().driver_version  # raises where the NI driver is absent
+            _ = System.local().driver_version  # probe: raises where the NI driver is absent
         except ImportError as exc:
             raise SourceError("the NI-DAQmx source needs the nidaqmx package: "
                               "pip install 'crankpress[nidaqmx]' (and NI-DAQmx from ni.com)") from exc
@@ -220,7 +220,7 @@ class NidaqmxSource(Source):
                               "from ni.com on a machine with the NI hardware") from exc
 
     @classmethod
-    def from_args(cls, args) -> "NidaqmxSource":
+    def from_args(cls, args) -> NidaqmxSource:
         if not getattr(args, "daq_config", None):
             raise SourceError("--source nidaqmx needs --daq-config FILE.toml (docs/importing.md)")
         return cls(DaqmxConfig.from_toml(args.daq_config), duration_s=args.duration)

@@ -8,9 +8,9 @@ tool's MCAP, cut off by a crash, newer format).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader

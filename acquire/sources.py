@@ -9,7 +9,7 @@ missing optional driver only matters when that source is asked for.
 from __future__ import annotations
 
 import importlib
-from typing import Iterator
+from collections.abc import Iterator
 
 #: Source name -> "module:class". Extended as adapters are added.
 SOURCES = {

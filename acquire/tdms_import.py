@@ -10,8 +10,8 @@ properties (``volts_per_code`` ..., ``unit_string``, ``wf_increment``).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 

@@ -47,7 +47,8 @@ def main() -> None:
     sos = order_filter_sos(360)
     ref_a = scipy.signal.sosfiltfilt(sos, np.concatenate([b.alpha_rad_s2 for b in tk]))
     ref_w = scipy.signal.sosfiltfilt(sos, np.concatenate([b.omega_rad_s for b in tk]))
-    print(f"{a.rpm:g} rpm {a.load:g} Nm, {a.cycles} cycles; calibration from {cal.revolutions_used} coast-down revolutions")
+    print(f"{a.rpm:g} rpm {a.load:g} Nm, {a.cycles} cycles; "
+          f"calibration from {cal.revolutions_used} coast-down revolutions")
     print("| encoder table | acceleration correlation | acceleration RMS error (% of RMS) | speed RMS error (rad/s) |")
     print("|---|---|---|---|")
     for name, c in (("calibrated (coast-down)", cal), ("nominal 1 deg (uncalibrated)", None)):

@@ -66,7 +66,9 @@ def main():
     x = initial_state(cfg).regressor
     DV, DW = np.zeros((l_out + 1, m + 1)), np.zeros((l_out + 1, n, m))
     pos = np.zeros(1, np.int64)
-    args = lambda: (np.zeros_like(WT), np.zeros_like(Vn), np.zeros(K.N_STATS))
+    def args():
+        return np.zeros_like(WT), np.zeros_like(Vn), np.zeros(K.N_STATS)
+
     K._ragd_presentation(WT, Vn, us[:100], ds[:100], x, DV, DW, pos, hyp, False, *args())
     best = np.inf
     for _ in range(3):

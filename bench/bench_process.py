@@ -136,10 +136,12 @@ def main() -> None:
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
-    print(f"(b) read + process (offline, ~{COALESCE_S:g} s runs): {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time")
+    print(f"(b) read + process (offline, ~{COALESCE_S:g} s runs): {t_full:7.3f} s   "
+          f"-> {duration / t_full:6.1f}x real time")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
-    print(f"ratio (b)/(a), median of {args.repeat} pairs: {ratio:7.2f}   (range {min(b / a for a, b in zip(reads, fulls)):.2f}"
+    print(f"ratio (b)/(a), median of {args.repeat} pairs: {ratio:7.2f}   "
+          f"(range {min(b / a for a, b in zip(reads, fulls)):.2f}"
           f"..{max(b / a for a, b in zip(reads, fulls)):.2f})")
     print("stage split (s, one instrumented in-memory run over the offline runs; _cycle_outputs includes "
           "cycle_metrics_array):")

@@ -57,7 +57,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.mcap"
         times = []
-        for rep in range(args.repeat):
+        for _rep in range(args.repeat):
             path.unlink(missing_ok=True)
             t0 = time.perf_counter()
             with Recorder(path) as rec:
@@ -78,7 +78,8 @@ def main() -> None:
         t_zstd = time.perf_counter() - t0
     print(f"data: {args.seconds:g} s of 8 ch x 2.5 MS/s int16 + counters = {raw / 1e6:.0f} MB raw, "
           f"{size / 1e6:.0f} MB recorded")
-    print(f"recorder (median of {args.repeat}): {t_rec:6.2f} s  -> {args.seconds / t_rec:5.1f}x real time ({raw / t_rec / 1e6:.0f} MB/s)")
+    print(f"recorder (median of {args.repeat}): {t_rec:6.2f} s  -> {args.seconds / t_rec:5.1f}x real time "
+          f"({raw / t_rec / 1e6:.0f} MB/s)")
     print(f"baseline raw write: {t_raw:6.2f} s  (recorder / raw write = {t_rec / t_raw:.1f})")
     print(f"baseline zstd only: {t_zstd:6.2f} s  (recorder / zstd only = {t_rec / t_zstd:.2f})")
     print(f"requirement: >= 3x real time -> {'PASS' if args.seconds / t_rec >= 3 else 'FAIL'}")

@@ -65,7 +65,8 @@ def add_demo(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--points", type=_point, nargs="+", default=[(1000.0, 10.0), (1000.0, 20.0), (1500.0, 10.0)],
-                   metavar="RPM/NM", help="test points; the model is trained at the first (default 1000/10 1000/20 1500/10)")
+                   metavar="RPM/NM",
+                   help="test points; the model is trained at the first (default 1000/10 1000/20 1500/10)")
     p.add_argument("--effort", choices=sorted(EFFORT), default="normal",
                    help="epochs and cycles: quick, normal (default), thorough")
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="simulator and weight seed (default %(default)s)")

@@ -43,7 +43,7 @@ class AverageCycle:
 
     mean_cycle_bar: np.ndarray | None = None
 
-    def fit(self, u_train, d_train) -> "AverageCycle":
+    def fit(self, u_train, d_train) -> AverageCycle:
         """Average of ``d_train`` (n_cycles, spc) over cycles; ``u_train`` is ignored."""
         self.mean_cycle_bar = np.asarray(d_train, dtype=np.float64).mean(axis=0)
         return self
@@ -102,7 +102,7 @@ class PhysicalInverse:
         a = np.asarray(u, dtype=np.float64)
         return a[..., self.input_index] if a.ndim == 3 else a
 
-    def fit(self, u_train, d_train) -> "PhysicalInverse":
+    def fit(self, u_train, d_train) -> PhysicalInverse:
         """Fit ``I_c``, ``p_0``, ``eps`` and the clipping range on training cycles."""
         alpha = self._alpha(u_train)
         d = np.asarray(d_train, dtype=np.float64)

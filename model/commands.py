@@ -117,8 +117,8 @@ def run_train(args) -> int:
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
                       n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
     block = args.train_cycles if args.schedule == "repeat" else args.block_cycles
-    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule, mu_v=args.mu, mu_w=args.mu,
-                      seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
+    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule,
+                      mu_v=args.mu, mu_w=args.mu, seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
     prov = {"recording": args.file.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
             "test_point": cs.metadata.get("test_point", {})}
     print(f"{args.file}: {len(cs)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
@@ -216,7 +216,8 @@ def add_predict(sub) -> None:
             "with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
             "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones."
         ),
-        epilog="example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap -o recordings/nominal_pred.mcap",
+        epilog=("example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
+                "-o recordings/nominal_pred.mcap"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("model", type=Path, help="model JSON")
@@ -230,9 +231,8 @@ def add_predict(sub) -> None:
 
 
 def run_predict(args) -> int:
-    from .predict import write_predictions
-
     from ..viz.commands import open_job_viewer
+    from .predict import write_predictions
 
     n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite)
     viewer = open_job_viewer(args, args.output.name, model=True)

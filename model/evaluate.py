@@ -85,7 +85,7 @@ def split_cylinders(p_bar, theta0_deg: float = -120.0, step_deg: float = 1.0,
     local_deg = offsets * step_deg
     out = np.full((n_cycles, len(firing_tdc_deg), offsets.size), np.nan)
     for c, tdc in enumerate(firing_tdc_deg):
-        i0 = int(round(((tdc - theta0_deg) / step_deg)))
+        i0 = int(round((tdc - theta0_deg) / step_deg))
         i0 = i0 % spc if not 0 <= i0 < spc else i0
         idx = (np.arange(n_cycles) * spc + i0)[:, None] + offsets[None, :]
         ok = (idx >= 0) & (idx < flat.size)
@@ -214,8 +214,12 @@ def format_table(summaries: dict, fmt: str = "markdown") -> str:
         rows.append(cells)
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     if fmt == "markdown":
-        line = lambda r: "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
+        def line(r):
+            return "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
+
         sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
         return "\n".join([line(head), sep] + [line(r) for r in rows])
-    line = lambda r: "  ".join(c.rjust(w) for c, w in zip(r, widths))
+    def line(r):
+        return "  ".join(c.rjust(w) for c, w in zip(r, widths))
+
     return "\n".join([line(head), "-" * len(line(head))] + [line(r) for r in rows])

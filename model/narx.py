@@ -109,7 +109,7 @@ class NarxConfig:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "NarxConfig":
+    def from_dict(cls, data: dict) -> NarxConfig:
         """Inverse of :meth:`to_dict`."""
         return cls(
             n_inputs=int(data["n_inputs"]),
@@ -138,7 +138,7 @@ class Scaling:
     target_scale_bar: float
 
     @classmethod
-    def fit(cls, u, d_bar) -> "Scaling":
+    def fit(cls, u, d_bar) -> Scaling:
         """Zero mean, unit standard deviation of each input and of the target.
 
         Parameters
@@ -183,7 +183,7 @@ class Scaling:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Scaling":
+    def from_dict(cls, data: dict) -> Scaling:
         """Inverse of :meth:`to_dict`."""
         return cls(
             np.asarray(data["input_offset"], dtype=np.float64),
@@ -222,7 +222,7 @@ class NarxModel:
         if self.V.shape != (m + 1,):
             raise ValueError(f"V must have shape {(m + 1,)}, got {self.V.shape}")
 
-    def with_weights(self, W, V, **info) -> "NarxModel":
+    def with_weights(self, W, V, **info) -> NarxModel:
         """Copy with other weights (and ``info`` entries added)."""
         return replace(self, W=np.array(W, dtype=np.float64), V=np.array(V, dtype=np.float64),
                        info={**self.info, **info})
@@ -536,7 +536,7 @@ def _cl_step(WT, V, e, yd, y1, fb, l_out, s, g, consts):
     return y
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _closed_loop_kernel(n_inputs: int, d: int, l_out: int):
     """The closed-loop kernel compiled for one regressor layout (on-disk cache per layout).
 

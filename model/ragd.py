@@ -30,15 +30,14 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from crankpress.model import _kernels as K
 from crankpress.model.evaluate import cycle_metrics, summarise
-from crankpress.model.narx import (NarxConfig, NarxModel, Scaling, init_weights,
-                                   initial_state, predict_scaled)
+from crankpress.model.narx import NarxConfig, NarxModel, Scaling, init_weights, initial_state, predict_scaled
 
 __all__ = ["RagdConfig", "TrainResult", "train_ragd", "train_narx", "closed_loop_derivatives",
            "validation_scores"]

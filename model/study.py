@@ -73,7 +73,7 @@ class StudySettings:
     quick: bool = False
 
     @classmethod
-    def quick_settings(cls, **kw) -> "StudySettings":
+    def quick_settings(cls, **kw) -> StudySettings:
         """Tiny settings for a smoke test (seconds, numbers meaningless)."""
         base = dict(cycles=40, epochs=3, train_cycles=10, block_cycles=5, val_cycles=5, test_from=15,
                     grid_train_per_point=5, grid_val_per_point=3, grid_seeds=(0, 1), hidden=4, quick=True)
@@ -148,10 +148,10 @@ def prepare_recordings(s: StudySettings, progress=None) -> dict:
         stem = _tp_stem(rpm, nm, seed, s.cycles)
         raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed_{fp}.mcap"
         if not raw.exists():
-            _write_new(raw, lambda p: record(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p,
-                                             progress=False))
+            _write_new(raw, lambda p, rpm=rpm, nm=nm, seed=seed: record(
+                SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p, progress=False))
         if not proc.exists():
-            _write_new(proc, lambda p: process_recording(raw, p, calibration=cal, progress=False))
+            _write_new(proc, lambda p, raw=raw: process_recording(raw, p, calibration=cal, progress=False))
         out[(rpm, nm, seed)] = str(proc)
         if progress:
             progress(f"{rpm:g} rpm {nm:g} Nm seed {seed}")
@@ -162,7 +162,9 @@ def concat_cycle_sets(sets):
     """One CycleSet holding the cycles of several (metadata of the first)."""
     from ..process.dataset import CycleSet
 
-    cat = lambda name: np.concatenate([getattr(c, name) for c in sets])
+    def cat(name):
+        return np.concatenate([getattr(c, name) for c in sets])
+
     metrics = {k: np.concatenate([c.metrics[k] for c in sets]) for k in sets[0].metrics}
     times = None if any(c.time_s is None for c in sets) else cat("time_s")
     return CycleSet(cat("cycles"), cat("theta_deg"), cat("omega_rad_s"), cat("alpha_rad_s2"), cat("merged_bar"),
@@ -425,10 +427,12 @@ PAPER_TABLE = """\
 * (The paper's "mean Pmax err" is read here as our mean of |error|; its 2s as our 2 sigma.)
 """
 
-_COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"), ("Pmax bias %", "pmax_err_pct", "mean", "{:+.2f}"),
+_COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"),
+         ("Pmax bias %", "pmax_err_pct", "mean", "{:+.2f}"),
          ("2s Pmax %", "pmax_err_pct", "two_sigma", "{:.2f}"),
          ("mean abs theta err deg", "theta_err_deg", "mean_abs", "{:.2f}"),
-         ("theta bias deg", "theta_err_deg", "mean", "{:+.2f}"), ("2s theta deg", "theta_err_deg", "two_sigma", "{:.2f}"),
+         ("theta bias deg", "theta_err_deg", "mean", "{:+.2f}"),
+         ("2s theta deg", "theta_err_deg", "two_sigma", "{:.2f}"),
          ("MSE bar^2", "mse_bar2", "mean", "{:.2f}"), ("corr Pmax", "pmax_corr", None, "{:.3f}"))
 
 
@@ -483,8 +487,9 @@ def acceptance(study) -> list:
     def figs(key, seed, method="RAGD"):
         jr = _find(study, key, seed)
         sm = _result_at(jr, *tp)["summaries"][method]
-        return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"), _val(sm, "pmax_corr", None),
-                _val(sm, "pmax_err_pct", "two_sigma"), _val(sm, "theta_err_deg", "two_sigma"), _val(sm, "mse_bar2", "mean"))
+        return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"),
+                _val(sm, "pmax_corr", None), _val(sm, "pmax_err_pct", "two_sigma"),
+                _val(sm, "theta_err_deg", "two_sigma"), _val(sm, "mse_bar2", "mean"))
 
     for seed in seeds:
         p, t, c, *_ = figs("synth24", seed)
@@ -496,9 +501,11 @@ def acceptance(study) -> list:
         bias = [_val(_result_at(_find(study, "va", seed), *tp)["summaries"][m], k, "mean")
                 for m in ("RAGD", "average cycle") for k in ("pmax_err_pct", "theta_err_deg")]
         better = p < a[0] and t < a[1] and s2p < a[3] and s2t < a[4] and mse < a[5]
-        rows.append((f"velocity + acceleration (record -> process), 1000/10, seed {seed}: <= 5 % / <= 2 deg / corr >= 0.8, "
+        rows.append((f"velocity + acceleration (record -> process), 1000/10, seed {seed}: "
+                     "<= 5 % / <= 2 deg / corr >= 0.8, "
                      "better than the average cycle on every figure (mean abs and 2s of Pmax and angle errors, MSE)",
-                     f"{p:.2f} % / {t:.2f} deg / {c:.3f} (average cycle {a[0]:.2f} % / {a[1]:.2f} deg, 2s {a[3]:.1f} % / "
+                     f"{p:.2f} % / {t:.2f} deg / {c:.3f} (average cycle {a[0]:.2f} % / {a[1]:.2f} deg, "
+                     f"2s {a[3]:.1f} % / "
                      f"{a[4]:.1f} deg, MSE {a[5]:.2f}; RAGD 2s {s2p:.1f} % / {s2t:.1f} deg, MSE {mse:.2f}; bias, not "
                      f"counted: RAGD {bias[0]:+.2f} % / {bias[1]:+.2f} deg, average cycle {bias[2]:+.2f} % / "
                      f"{bias[3]:+.2f} deg)",
@@ -520,7 +527,8 @@ def acceptance(study) -> list:
     ok = all(x["all_finite"] for x in st) and all(x["epochs_run"] == s["epochs"] for x in st)
     rows.append((f"RAGD finite and bounded for {s['epochs']} epochs in every configuration ({len(st)} runs)",
                  f"max online RMSE {max(x['max_train_rmse_bar'] for x in st):.2f} bar, max |weight| "
-                 f"{max(x['max_abs_weight'] for x in st):.2f}, max Jacobian norm {max(x['max_jacobian_norm'] for x in st):.0f}",
+                 f"{max(x['max_abs_weight'] for x in st):.2f}, "
+                 f"max Jacobian norm {max(x['max_jacobian_norm'] for x in st):.0f}",
                  ok))
     return rows
 
@@ -593,7 +601,8 @@ def write_report(study) -> str:
         L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
     L.append("")
 
-    L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, mean |Pmax err| % / mean |theta err| deg / corr Pmax\n")
+    L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, "
+             "mean |Pmax err| % / mean |theta err| deg / corr Pmax\n")
     L.append("| model | trained on | tested at | cycles | RAGD | teacher forced | physical inverse | average cycle |")
     L.append("|---|---|---|---|---|---|---|---|")
     order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
@@ -672,7 +681,8 @@ def write_report(study) -> str:
     L.append(f"* Network: NARX, {s['input_delay']} input and {s['output_delay']} output delays, {s['hidden']} hidden "
              "neurons (8 in the 8-neuron row), sigmoid hidden layer, linear output, zero-mean unit-std scaling.")
     L.append(f"* RAGD: alpha_v = alpha_w = {s['alpha_rate']}, mu_v = mu_w = {s['mu']:g}, eps_switch 0.01, dead zone 0, "
-             f"Jacobian clip 1e3; {s['epochs']} epochs; schedule \"{s['schedule']}\" over blocks of {s['block_cycles']} "
+             f"Jacobian clip 1e3; {s['epochs']} epochs; "
+             f"schedule \"{s['schedule']}\" over blocks of {s['block_cycles']} "
              "cycles; weights, delay lines and RTRL state carried over; each epoch's time-averaged weights "
              "scored closed loop on the validation cycles; best epoch by mean |Pmax err| % + mean |theta err| deg. "
              "Teacher forced: the same trainer, rates, epochs and selection.")
@@ -686,12 +696,14 @@ def write_report(study) -> str:
     L.append(f"* Multi-condition: training on {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_points'])}; "
              f"cycles 0..{s['grid_train_per_point'] - 1} of each (blocks of {s['block_cycles']}, interleaved "
              f"point by point and presented in turn), validation on the next {s['grid_val_per_point']} of each point "
-             f"(together); tested on all cycles at {', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_test_points'])} "
+             "(together); tested on all cycles at "
+             f"{', '.join(f'{p[0]:g} rpm {p[1]:g} Nm' for p in s['grid_test_points'])} "
              f"and on cycles {s['grid_train_per_point'] + s['grid_val_per_point']}..end of the trained points. "
              + ("Velocity input scaled by the mean speed of the training cycles, (omega - mean) / mean, the other "
                 "input and the target by their standard deviation. " if s.get("grid_velocity_scale", "std") == "mean"
                 else "Every input scaled to zero mean, unit std. ")
-             + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, all on simulator seed {GRID_DATA_SEED}'s recordings.")
+             + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, "
+               f"all on simulator seed {GRID_DATA_SEED}'s recordings.")
     runs = ", ".join("{}/{} {:.0f} s".format(r["job"]["key"], r["job"]["seed"], r["total_s"]) for r in study["results"])
     L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
              f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "

@@ -58,7 +58,7 @@ class Split:
     test: np.ndarray
 
     @classmethod
-    def sequential(cls, n: int, n_train: int = 100, n_val: int = 40, gap: int = 10) -> "Split":
+    def sequential(cls, n: int, n_train: int = 100, n_val: int = 40, gap: int = 10) -> Split:
         """First ``n_train`` cycles train, the next ``n_val`` validate, the rest (after
         ``gap``) are the unseen test cycles."""
         if n_train + n_val + gap >= n:

@@ -91,7 +91,7 @@ class EncoderCalibration:
         return int(self.mark_deg.shape[0])
 
     @classmethod
-    def nominal(cls, ppr: int = 360) -> "EncoderCalibration":
+    def nominal(cls, ppr: int = 360) -> EncoderCalibration:
         """The uncalibrated table: marks exactly ``360/ppr`` apart."""
         return cls(np.arange(ppr) * (360.0 / ppr), source="nominal (uncalibrated)")
 
@@ -103,7 +103,7 @@ class EncoderCalibration:
         save_new(path, self.to_json(), "calibration")
 
     @classmethod
-    def load(cls, path) -> "EncoderCalibration":
+    def load(cls, path) -> EncoderCalibration:
         d = table_fields(read_text(path), CALIBRATION_KIND, CALIBRATION_VERSION, "encoder calibration", str(path))
         d["mark_deg"] = np.asarray(d["mark_deg"], dtype=np.float64)
         if np.any(np.diff(d["mark_deg"]) <= 0) or not 0 <= d["mark_deg"][0] < 360 / len(d["mark_deg"]) * 2:

@@ -75,7 +75,8 @@ def _continues(prev, block) -> bool:
     if isinstance(block, CounterBlock):
         return (prev.channel == block.channel and prev.kind == block.kind and prev.bits == block.bits
                 and prev.first_edge + prev.ticks.shape[0] == block.first_edge)
-    return (prev.sample_rate_hz == block.sample_rate_hz and prev.first_sample + prev.codes.shape[0] == block.first_sample
+    return (prev.sample_rate_hz == block.sample_rate_hz
+            and prev.first_sample + prev.codes.shape[0] == block.first_sample
             and _same_channels(prev.channels, block.channels))
 
 

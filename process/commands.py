@@ -129,7 +129,8 @@ def run_process(args) -> int:
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet, listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
+                                progress=not args.quiet,
+                                listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()
     print(format_summary(summary))

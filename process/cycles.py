@@ -40,9 +40,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .state import evolve
 from ..conventions import CYCLE_DEG, FIRING_TDC_DEG
 from .pressure import AngleTrace, PressureOut
+from .state import evolve
 
 __all__ = ["CyclesConfig", "CylinderCycle", "EngineCycle", "SkippedCycle", "CyclesOut",
            "CyclesState", "cycles_init", "cycles_step", "cycles_flush", "FiringTdcError"]

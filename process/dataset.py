@@ -63,7 +63,7 @@ class CycleSet:
     def step_deg(self) -> float:
         return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
 
-    def select(self, index) -> "CycleSet":
+    def select(self, index) -> CycleSet:
         """The cycles at ``index`` (slice, boolean mask or integer array)."""
         idx = np.arange(len(self))[index]
         return CycleSet(self.cycles[idx], self.theta_deg[idx], self.omega_rad_s[idx], self.alpha_rad_s2[idx],

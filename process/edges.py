@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .state import evolve
 from ..acquire.blocks import CounterBlock, CounterKind
+from .state import evolve
 
 
 class CounterGapError(ValueError):

@@ -115,8 +115,8 @@ def _backward_segments(sos, x, zi_unit, segment, lookahead, n_segments, out):
                 out[s3 + i] = v3
         j += 4
     scratch = np.empty(span)
-    for j in range(j, n_segments):  # the last few, one at a time
-        start = j * segment
+    for k in range(j, n_segments):  # the last few, one at a time
+        start = k * segment
         _sosfilt_backward(sos, x, zi_unit, start, start + span, scratch)
         out[start:start + segment] = scratch[:segment]
 

@@ -21,13 +21,17 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .state import evolve
 from .calibration import EncoderCalibration
 from .interp import _lagrange4_grid
 from .order_filter import (
-    ZeroPhaseState, order_filter_sos, zero_phase_flush, zero_phase_init, zero_phase_step_pair,
+    ZeroPhaseState,
+    order_filter_sos,
+    zero_phase_flush,
+    zero_phase_init,
+    zero_phase_step_pair,
 )
 from .revolutions import Revolutions
+from .state import evolve
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,8 @@ import numpy as np
 from ..engine import EngineGeometry
 from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_array", "cycle_metrics_reference", "pmax_refined",
-           "imep_bar", "point_statistics"]
+__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_array", "cycle_metrics_reference",
+           "pmax_refined", "imep_bar", "point_statistics"]
 
 
 @dataclass(frozen=True)
@@ -352,7 +352,8 @@ def _prepared(geometry: EngineGeometry, cfg: MetricsConfig, theta0: float, step:
         vol = _volume_table(geometry, theta0, step, n)
         idx = lambda a: int(np.ceil((a - theta0) / step - 1e-6))  # noqa: E731 - first index >= angle
         g0, g1 = max(min(idx(-180.0), n - 1), 0), max(min(idx(180.0) + 1, n), 0)
-        prep = (vol, trapezoid_weights(vol, 0, n), trapezoid_weights(vol, g0, g1), float(cfg.pmax_search_deg[0]), float(cfg.pmax_search_deg[1]),
+        prep = (vol, trapezoid_weights(vol, 0, n), trapezoid_weights(vol, g0, g1),
+                float(cfg.pmax_search_deg[0]), float(cfg.pmax_search_deg[1]),
                 float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree), idx(-180.0), idx(180.0) + 1,
                 idx(cfg.hr_window_deg[0]), idx(cfg.hr_window_deg[1]) + 1, float(cfg.polytropic_n),
                 float(geometry.swept_volume_m3))

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.signal
 
-from .state import evolve
 from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward, _sosfilt_forward_pair
+from .state import evolve
 
 #: Paper's filter: poles, stopband attenuation (dB), cut-off engine order.
 ORDER_FILTER_POLES, ORDER_FILTER_STOP_DB, ORDER_FILTER_CUTOFF_ORDER = 8, 30.0, 18.0
@@ -71,7 +71,8 @@ class ZeroPhaseState:
     lookahead: int
     segment: int
     zi_forward: np.ndarray | None = None
-    pending: np.ndarray = field(default_factory=lambda: np.zeros(0))  # forward output not yet finished by the backward pass
+    # forward output not yet finished by the backward pass
+    pending: np.ndarray = field(default_factory=lambda: np.zeros(0))
     emitted: int = 0  # samples output so far
 
 

@@ -15,10 +15,9 @@ derived block is in the convention frame (0 deg = firing TDC of cylinder 1).
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator
 
-from .state import evolve
 from ..acquire import blocks as B
 from ..engine import EngineGeometry
 from .calibration import EncoderCalibration
@@ -29,6 +28,7 @@ from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
 from .revolutions import RevolutionState, revolutions_step
+from .state import evolve
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ class PipelineConfig:
     with_pressure: bool = True
 
     @classmethod
-    def from_metadata(cls, metadata: dict, **kwargs) -> "PipelineConfig":
+    def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
         """Config with the engine geometry of a recording's ``engine`` metadata section."""
         eng = metadata.get("engine", {})
         names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
@@ -165,7 +165,8 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=c_state)
         _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
-        out.append(B.Marker(0.0, "no_firing_tdc", "the firing TDC was never decided; kinematics left in the trigger frame",
+        out.append(B.Marker(0.0, "no_firing_tdc",
+                            "the firing TDC was never decided; kinematics left in the trigger frame",
                             "/derived/kinematics"))
         state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)

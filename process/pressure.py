@@ -51,13 +51,13 @@ import numba
 import numpy as np
 import scipy.signal
 
-from .state import evolve
 from ..acquire.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .interp import _lagrange4_grid
 from .revolutions import Revolutions
 from .simd import cubic_row4
+from .state import evolve
 
 __all__ = ["PressureConfig", "AngleTrace", "FineStore", "PressureOut", "PressureState", "pressure_init",
            "pressure_step", "grid_fir", "PressureInputError"]

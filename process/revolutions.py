@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .state import evolve
 from .edges import EdgeTimes
+from .state import evolve
 
 #: An interval further than this factor from the mean of its two neighbours is a glitch
 #: (an edge displaced by more than about a quarter of a mark pitch).
@@ -138,7 +138,8 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
     elif edges.channel == state.deg_channel:
         deg = np.concatenate((deg, edges.ticks))
     else:
-        raise ValueError(f"unexpected pulse train {edges.channel!r} (want {state.rev_channel!r} or {state.deg_channel!r})")
+        raise ValueError(f"unexpected pulse train {edges.channel!r} "
+                         f"(want {state.rev_channel!r} or {state.deg_channel!r})")
     ppr = state.ppr
     if rev.shape[0] < 2 or deg.shape[0] == 0 or deg[-1] < rev[1]:  # no revolution complete yet
         empty = np.zeros(0, np.int64)
@@ -172,7 +173,8 @@ def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tupl
     elif edges.channel == state.deg_channel:
         deg = np.concatenate((deg, edges.ticks))
     else:
-        raise ValueError(f"unexpected pulse train {edges.channel!r} (want {state.rev_channel!r} or {state.deg_channel!r})")
+        raise ValueError(f"unexpected pulse train {edges.channel!r} "
+                         f"(want {state.rev_channel!r} or {state.deg_channel!r})")
     ppr = state.ppr
     rows = []
     while rev.shape[0] >= 2 and deg.shape[0] and deg[-1] >= rev[1]:

@@ -257,7 +257,8 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58) -> str:
 def _check_block(state: TeethState, block: ToothBlock) -> TeethState:
     for name, have, want in (("teeth", block.teeth, state.teeth), ("missing", block.missing, state.missing)):
         if have and have != want:
-            raise ToothStreamError(f"tooth block of wheel {block.channel!r} says {name}={have}, the stage expects {want}")
+            raise ToothStreamError(f"tooth block of wheel {block.channel!r} says {name}={have}, "
+                                   f"the stage expects {want}")
     if state.timer_hz is not None and (block.timer_hz != state.timer_hz or block.bits != state.bits):
         raise ToothStreamError(
             f"tooth block timer {block.timer_hz:g} Hz / {block.bits} bits, stream uses "

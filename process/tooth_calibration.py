@@ -35,8 +35,7 @@ import scipy.interpolate
 
 from .. import __version__
 from ..acquire.blocks import ToothBlock
-from .calibration import (SPLINE_DEGREE, CalibrationError, read_text, save_new, table_fields,
-                          table_to_json)
+from .calibration import SPLINE_DEGREE, CalibrationError, read_text, save_new, table_fields, table_to_json
 from .teeth import teeth_init, teeth_step
 
 __all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_blocks",
@@ -71,7 +70,7 @@ class ToothCalibration:
         return self.tooth_deg - np.arange(self.tooth_deg.shape[0]) * (360.0 / self.teeth)
 
     @classmethod
-    def nominal(cls, teeth: int = 60, missing: int = 2) -> "ToothCalibration":
+    def nominal(cls, teeth: int = 60, missing: int = 2) -> ToothCalibration:
         """Teeth exactly at the nominal pitch (the unlearned table)."""
         return cls(np.arange(teeth - missing) * (360.0 / teeth), teeth, missing, "nominal",
                    "nominal (not learned)")
@@ -84,7 +83,7 @@ class ToothCalibration:
         save_new(path, self.to_json(), "tooth calibration")
 
     @classmethod
-    def from_json(cls, text: str, origin: str = "tooth calibration") -> "ToothCalibration":
+    def from_json(cls, text: str, origin: str = "tooth calibration") -> ToothCalibration:
         d = table_fields(text, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth calibration", origin)
         d["tooth_deg"] = np.asarray(d["tooth_deg"], dtype=np.float64)
         n = d.get("teeth", 60) - d.get("missing", 2)
@@ -95,7 +94,7 @@ class ToothCalibration:
         return cls(**d)
 
     @classmethod
-    def load(cls, path) -> "ToothCalibration":
+    def load(cls, path) -> ToothCalibration:
         return cls.from_json(read_text(path), str(path))
 
 

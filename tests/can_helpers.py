@@ -13,7 +13,7 @@ CLASSIC = FrameLayout()
 FD = FrameLayout(fd=True)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ecu(fd: bool = False) -> SimEcu:
     """60-2 wheel on the simulated engine (1500 rpm, 24 cycles), timer starting near a wrap."""
     tb = SimTestBed(speed_rpm=1500.0, load_nm=10.0, cycles=24, seed=3)

@@ -115,7 +115,8 @@ def test_cli_import_can_log(tmp_path, capsys):
 
 
 def test_log_without_the_stream_is_a_clear_error(tmp_path):
-    path = _write_and(tmp_path / "other.log", [can.Message(timestamp=1.0, arbitration_id=0x100, is_extended_id=False, data=b"\x01")])
+    path = _write_and(tmp_path / "other.log",
+                      [can.Message(timestamp=1.0, arbitration_id=0x100, is_extended_id=False, data=b"\x01")])
     with pytest.raises(SourceError, match="no frame with id 0x3A0"):
         list(CanLogSource(path).blocks())
     with pytest.raises(SourceError, match="no such file"):

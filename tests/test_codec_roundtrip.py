@@ -21,7 +21,8 @@ def sample_blocks(rng):
     return [
         B.Setpoint(time_s=0.0, speed_rpm=1000.0, load_nm=10.0, mode="test_point"),
         B.TruthEncoder(mark_deg=np.arange(360.0) + rng.normal(0, 0.03, 360)),
-        B.CounterBlock("deg", B.CounterKind.EDGE_TIMESTAMP, 80e6, 32, 5, rng.integers(0, 2**32, n, dtype=np.uint32), 0.01),
+        B.CounterBlock("deg", B.CounterKind.EDGE_TIMESTAMP, 80e6, 32, 5,
+                       rng.integers(0, 2**32, n, dtype=np.uint32), 0.01),
         B.CounterBlock("rev", B.CounterKind.PERIOD, 80e6, 32, 0, np.array([4_800_000], dtype=np.uint32), 0.02),
         B.AnalogBlock((CH, CH2), 100e3, 1000, rng.integers(-8192, 8192, (n, 2), dtype=np.int16), 0.01),
         B.TruthKinematics(-360.0, 1.0, rng.random(n), rng.random(n), rng.normal(size=n), 0.03),

@@ -3,7 +3,12 @@
 import numpy as np
 
 from crankpress.conventions import (
-    FIRING_TDC_DEG, cycle_of, firing_tdc_deg, rad_s_to_rpm, rpm_to_rad_s, wrap_local_deg,
+    FIRING_TDC_DEG,
+    cycle_of,
+    firing_tdc_deg,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+    wrap_local_deg,
 )
 
 

@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 from test_pressure import calibration, split_blocks
 
-from crankpress.acquire.blocks import (AnalogBlock, CounterBlock, TruthCycle, TruthPressure)
+from crankpress.acquire.blocks import AnalogBlock, CounterBlock, TruthCycle, TruthPressure
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
-from crankpress.process.cycles import (CyclesConfig, FiringTdcError, cycles_init, cycles_step,
-                                       process_blocks)
+from crankpress.process.cycles import CyclesConfig, FiringTdcError, cycles_init, cycles_step, process_blocks
 from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
-from crankpress.process.metrics import cycle_metrics, imep_bar, point_statistics, pmax_refined
+from crankpress.process.metrics import cycle_metrics, imep_bar, pmax_refined, point_statistics
 from crankpress.process.pressure import AngleTrace, PressureOut
 
 GEOM = EngineGeometry()
@@ -23,7 +22,7 @@ GEOM = EngineGeometry()
 WIEBE50 = (math.log(2.0) / 5.0) ** (1.0 / 3.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def processed(seed=0, cycles=40, speed_rpm=1000.0, load_nm=10.0):
     tb = SimTestBed(speed_rpm=speed_rpm, load_nm=load_nm, cycles=cycles, seed=seed)
     blocks = tuple(tb.blocks())

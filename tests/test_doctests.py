@@ -48,7 +48,7 @@ def module_names() -> list[str]:
 MODULES = module_names()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def run_doctests(name: str):
     """(failed, attempted, report) of the docstring examples of module ``name``."""
     module = importlib.import_module(name)

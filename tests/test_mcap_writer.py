@@ -15,6 +15,7 @@ import zlib
 
 import pytest
 import zstandard
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -113,7 +114,8 @@ OPTIONS = [
 def test_level_3_is_byte_identical_to_mcap_writer(options):
     theirs, _ = write(Writer, **options)
     ours, _ = write(LevelledWriter, zstd_level=3, **options)
-    assert ours == theirs, "LevelledWriter(zstd_level=3) differs from mcap.writer.Writer: " + first_difference(ours, theirs)
+    assert ours == theirs, ("LevelledWriter(zstd_level=3) differs from mcap.writer.Writer: "
+                            + first_difference(ours, theirs))
 
 
 def test_level_3_identical_for_file_name_and_raw_stream(tmp_path):
@@ -229,7 +231,7 @@ def test_flush_leaves_a_readable_prefix(tmp_path):
     assert whole.startswith(cut) and cut.startswith(MCAP_MAGIC)
 
     records = []
-    with pytest.raises(Exception):  # the cut file ends without DataEnd / footer
+    with pytest.raises(EndOfFile):  # the cut file ends without DataEnd / footer
         for r in StreamReader(io.BytesIO(cut)).records:
             records.append(r)
     assert [m.data for m in records if isinstance(m, Message)] == written[:20]

@@ -20,7 +20,8 @@ def trained(tmp_path_factory):
     record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=40, seed=6), d / "run.mcap", progress=False)
     assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
     assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "p.mcap"), "-q"]) == 0
-    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--train-cycles", "10", "--schedule", "repeat", "--val-cycles", "10", "--gap", "0",
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--train-cycles", "10",
+                 "--schedule", "repeat", "--val-cycles", "10", "--gap", "0",
                  "--inputs", "alpha_synth", "-q"]) == 0
     return d
 

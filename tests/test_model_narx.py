@@ -7,9 +7,18 @@ import numpy as np
 import pytest
 
 from crankpress.model.io import ModelFileError, load_model, save_model
-from crankpress.model.narx import (_CL_BLOCK, NarxConfig, NarxModel, Scaling, init_model,
-                                   initial_state, init_weights, predict_closed_loop,
-                                   predict_scaled, predict_stream)
+from crankpress.model.narx import (
+    _CL_BLOCK,
+    NarxConfig,
+    NarxModel,
+    Scaling,
+    init_model,
+    init_weights,
+    initial_state,
+    predict_closed_loop,
+    predict_scaled,
+    predict_stream,
+)
 
 
 def reference_closed_loop(W, V, us, d, l_out):

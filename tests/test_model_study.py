@@ -40,7 +40,7 @@ def test_report_has_every_row_and_method(report):
     labels = {r[0] for r in rows}
     assert labels == {v[0] for v in ROWS.values()} | {MULTI[1]}
     s = StudySettings.quick_settings()
-    for key, (label, _, _) in ROWS.items():
+    for _key, (label, _, _) in ROWS.items():
         points = {r[2] for r in rows if r[0] == label}
         assert points == {f"{p[0]:g} rpm {p[1]:g} Nm" for p in s.test_points}
     assert {r[2] for r in rows if r[0] == MULTI[1]} == \

@@ -6,7 +6,11 @@ import scipy.signal
 
 from crankpress.process.iir import sosfilt
 from crankpress.process.order_filter import (
-    lookahead_for, order_filter_sos, zero_phase_flush, zero_phase_init, zero_phase_step,
+    lookahead_for,
+    order_filter_sos,
+    zero_phase_flush,
+    zero_phase_init,
+    zero_phase_step,
 )
 
 

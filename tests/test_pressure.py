@@ -8,24 +8,30 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from crankpress.acquire.blocks import (AnalogBlock, AnalogChannel, CounterBlock, TruthPressure)
+from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock, TruthPressure
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.edges import EdgeState, edges_step
 from crankpress.process.metrics import pmax_refined
-from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate,
-                                         _interp_samples, grid_fir, pressure_init,
-                                         pressure_step)
+from crankpress.process.pressure import (
+    PressureConfig,
+    PressureInputError,
+    _fir_decimate,
+    _interp_samples,
+    grid_fir,
+    pressure_init,
+    pressure_step,
+)
 from crankpress.process.revolutions import RevolutionState, revolutions_step
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def calibration():
     return calibrate_from_blocks([b for b in SimTestBed(mode="coast_down").blocks()
                                   if isinstance(b, CounterBlock)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def recording(seed=0, cycles=12, speed_rpm=1000.0, load_nm=10.0):
     tb = SimTestBed(speed_rpm=speed_rpm, load_nm=load_nm, cycles=cycles, seed=seed)
     return tuple(tb.blocks()), tb.metadata()
@@ -240,7 +246,7 @@ def test_fine_store_rolls_over_and_branches_without_changing_earlier_outputs(mon
         pb, ob = pressure_step(pb, item)  # the same inputs again from the same state
         branch_b.append([(t.first_index, t.values_bar.copy(), t) for t in ob.fine])
     for ra, rb in zip(branch_a, branch_b):
-        for (ia, va, ta), (ib, vb, tb) in zip(ra, rb):
+        for (ia, va, ta), (ib, vb, _tb) in zip(ra, rb):
             assert ia == ib
             np.testing.assert_array_equal(va, vb)
             np.testing.assert_array_equal(ta.values_bar, va)  # branch a's output is unchanged by b

@@ -20,7 +20,8 @@ def files(tmp_path_factory):
     record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
     record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3), d / "run.mcap", progress=False)
     assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
-    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "out.mcap"), "-q"]) == 0
+    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"),
+                 "-o", str(d / "out.mcap"), "-q"]) == 0
     return d
 
 

@@ -11,7 +11,9 @@ from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.sensors import unwrap_ticks
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import (
-    CalibrationError, EncoderCalibration, calibrate_from_blocks,
+    CalibrationError,
+    EncoderCalibration,
+    calibrate_from_blocks,
 )
 from crankpress.process.edges import CounterGapError, EdgeState, edges_step
 from crankpress.process.interp import lagrange4
@@ -204,7 +206,8 @@ def test_lagrange_grid_kernel_equals_the_general_one_at_the_grid():
     out = np.full(n, np.nan)
     _lagrange4_grid(x, y, j0, step, out)
     np.testing.assert_array_equal(out, lagrange4(x, y, (j0 + np.arange(n)) * step))
-    np.testing.assert_allclose(out[::50], numpy_lagrange4(x, y, (j0 + np.arange(n)[::50]) * step), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out[::50], numpy_lagrange4(x, y, (j0 + np.arange(n)[::50]) * step),
+                               rtol=1e-9, atol=1e-12)
 
 
 def accel_errors(blocks, grids, bed):

@@ -9,9 +9,19 @@ from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
 from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.pressure import (PressureConfig, PressureInputError, _fir_decimate, _fir_decimate3,
-                                         _fir_decimate4,
-                                         _interp_codes, _interp_codes4, _interp_samples, grid_fir, pressure_init, pressure_step)
+from crankpress.process.pressure import (
+    PressureConfig,
+    PressureInputError,
+    _fir_decimate,
+    _fir_decimate3,
+    _fir_decimate4,
+    _interp_codes,
+    _interp_codes4,
+    _interp_samples,
+    grid_fir,
+    pressure_init,
+    pressure_step,
+)
 from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
 
 
@@ -191,6 +201,7 @@ def test_put_rows_matches_numpy():
 @pytest.mark.parametrize("n_tail", [0, 1, 2])
 def test_grid_times_and_differences_match_numpy(n_tail):
     import math
+
     from crankpress.process.interp import lagrange4
     from crankpress.process.kinematics import _differences, _grid_times_and_differences
     rng = np.random.default_rng(13)

@@ -22,8 +22,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import CalibrationError
 from crankpress.process.kinematics import kinematics_flush, kinematics_step
 from crankpress.process.order_filter import order_filter_sos
-from crankpress.process.teeth import (_sync_teeth, teeth_init, teeth_step,
-                                      tooth_kinematics_init)
+from crankpress.process.teeth import _sync_teeth, teeth_init, teeth_step, tooth_kinematics_init
 from crankpress.process.tooth_calibration import ToothCalibration, learn_tooth_angles
 
 WHEEL = ToothWheelConfig()

@@ -8,9 +8,14 @@ from test_cycles_metrics import processed
 
 from crankpress.acquire.blocks import TruthKinematics
 from crankpress.engine import EngineGeometry
-from crankpress.process.synthesis import (DEFAULT_INERTIA_KG_M2, dx_dtheta_small_rl_m_per_rad,
-                                          gas_torques_nm, inertia_from_metadata,
-                                          synthesise_cycle, synthesised_acceleration_rad_s2)
+from crankpress.process.synthesis import (
+    DEFAULT_INERTIA_KG_M2,
+    dx_dtheta_small_rl_m_per_rad,
+    gas_torques_nm,
+    inertia_from_metadata,
+    synthesise_cycle,
+    synthesised_acceleration_rad_s2,
+)
 
 GEOM = EngineGeometry()
 

@@ -107,7 +107,8 @@ def test_raw_blocks_values_and_unwrap(saved):
     edges = (2**32 - 20000 + np.concatenate([[0], np.cumsum(ticks_per)])) % 2**32  # wraps inside
     a = B.CounterBlock("deg", B.CounterKind.EDGE_TIMESTAMP, 80e6, 32, 0, edges[:4].astype(np.uint32), 0.0)
     b = B.CounterBlock("deg", B.CounterKind.EDGE_TIMESTAMP, 80e6, 32, 4, edges[4:].astype(np.uint32), 4e-4)
-    ch = (B.AnalogChannel("p_cyl1", "bar", 10 / 8192, 0.001, 20.0, 0.0), B.AnalogChannel("p_man", "bar", 1e-3, 0.0, 1.0, 1.0))
+    ch = (B.AnalogChannel("p_cyl1", "bar", 10 / 8192, 0.001, 20.0, 0.0),
+          B.AnalogChannel("p_man", "bar", 1e-3, 0.0, 1.0, 1.0))
     codes = np.random.default_rng(2).integers(-8000, 8000, (500, 2)).astype(np.int16)
     adc = B.AnalogBlock(ch, 100e3, 1000, codes, 0.01)
     log = BlockLogger(saved["viewer"].rec, trigger_angle_deg=360.0)
@@ -139,7 +140,8 @@ def test_simulated_recording_truth_opt_in(saved):
     np.testing.assert_array_equal(scalars(data[P.TRUTH_OMEGA]), np.concatenate([b.omega_rad_s for b in truth]))
     assert data[P.TRUTH_OMEGA][P.CRANK_ANGLE][0] == round(truth[0].theta0_deg)
     adc = [b for b in blocks if isinstance(b, B.AnalogBlock)]
-    np.testing.assert_array_equal(scalars(data["/raw/adc/p_cyl2_bar"]), np.concatenate([b.values("p_cyl2") for b in adc]))
+    np.testing.assert_array_equal(scalars(data["/raw/adc/p_cyl2_bar"]),
+                                  np.concatenate([b.values("p_cyl2") for b in adc]))
 
 
 def test_model_training_and_reconstruction(saved):

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
-from crankpress.acquire.reader import open_recording  # noqa: E402
-from crankpress.acquire.record import record  # noqa: E402
-from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
-from crankpress.cli import main  # noqa: E402
+from crankpress.acquire.reader import open_recording
+from crankpress.acquire.record import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -97,7 +97,8 @@ def _engine_tab(window_deg: int, model: bool, provenance, n_cylinders: int) -> r
                            contents=P.KIN_ALPHA, time_ranges=angle),
     )
     pressure = [rrb.TimeSeriesView(name="Cylinder pressures, bar", origin=P.PRESSURE, time_ranges=angle)]
-    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES, time_ranges=whole, axis_x=_whole_axis(),
+    per_cycle = [rrb.TimeSeriesView(name="Pmax per cycle, bar", origin=P.CYCLES, time_ranges=whole,
+                                    axis_x=_whole_axis(),
                                     contents=[P.cycle_metric(k, "pmax_bar") for k in range(1, n_cylinders + 1)])]
     if model:
         pressure.append(rrb.TimeSeriesView(name="Target vs reconstructed, bar", origin=P.MODEL,

@@ -67,7 +67,7 @@ def _trigger_frame_deg(recording, from_file: bool, live, config) -> float | None
         for block in live(raw, config):
             if type(block).__name__ == "Kinematics":
                 return float(block.frame_offset_deg)
-    except Exception:  # noqa: BLE001 - the main pass reports what the pipeline cannot do
+    except Exception:  # the main pass reports what the pipeline cannot do
         return None
     return None
 
@@ -103,7 +103,8 @@ def view_recording(path, spec: ViewerSpec, *, model=None, include_truth: bool = 
     summary = PlaybackSummary(topics=wanted, processed=run_pipeline)
     live = config = None
     if run_pipeline:
-        from ..process.pipeline import PipelineConfig, process_blocks_live as live
+        from ..process.pipeline import PipelineConfig
+        from ..process.pipeline import process_blocks_live as live
         config = PipelineConfig.from_metadata(recording.metadata, calibration=calibration)
     trigger = _trigger_frame_deg(recording, not run_pipeline, live, config)
     if trigger is None:

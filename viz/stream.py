@@ -60,7 +60,7 @@ class ViewerSpec:
     target: str | None = None
 
     @classmethod
-    def parse(cls, words) -> "ViewerSpec":
+    def parse(cls, words) -> ViewerSpec:
         """``["save", "run.rrd"]`` / ``["connect"]`` / ``"none"`` -> a spec (ValueError if invalid)."""
         words = [words] if isinstance(words, str) else list(words or ["none"])
         mode, rest = words[0], words[1:]
@@ -180,7 +180,7 @@ class Viewer:
         except Exception as exc:  # pragma: no cover - defensive
             self.errors.append(f"disconnect: {exc}")
 
-    def __enter__(self) -> "Viewer":
+    def __enter__(self) -> Viewer:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -269,7 +269,7 @@ def follow_live(url: str, recording_id: str, timeline: str | None = None, *,
                 return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
             time.sleep(0.2)
         client.set_time(timeline, play_state="following", recording=store)
-    except Exception as exc:  # noqa: BLE001 - a proxy or an older viewer: nothing logged is affected
+    except Exception as exc:  # a proxy or an older viewer: nothing logged is affected
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         return f"the viewer at {url} did not take the request to follow the newest data ({first})"
     return None

@@ -287,7 +287,7 @@ class SimConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict, *, origin: str = "config") -> "SimConfig":
+    def from_dict(cls, data: dict, *, origin: str = "config") -> SimConfig:
         """Build from a nested dict; missing keys keep defaults, unknown keys raise."""
         sections = {}
         for sec_name, values in data.items():
@@ -309,7 +309,7 @@ class SimConfig:
         return cls(**sections)
 
     @classmethod
-    def from_toml(cls, path) -> "SimConfig":
+    def from_toml(cls, path) -> SimConfig:
         """Read a TOML file of nested sections (see :meth:`to_toml`)."""
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -325,7 +325,7 @@ class SimConfig:
                 lines.append(f"{key} = {_toml_value(value)}")
         return "\n".join(lines) + "\n"
 
-    def replace(self, **sections) -> "SimConfig":
+    def replace(self, **sections) -> SimConfig:
         """Copy with whole sections or ``section={key: value}`` dicts replaced."""
         new = {}
         for name, value in sections.items():

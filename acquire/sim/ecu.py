@@ -22,8 +22,7 @@ import can
 import numpy as np
 
 from crankpress.acquire.blocks import TruthKinematics
-from crankpress.acquire.can_frames import (CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic,
-                                           pack_fd, pack_status)
+from crankpress.acquire.can_frames import CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic, pack_fd, pack_status
 
 __all__ = ["ToothWheelConfig", "EcuConfig", "SimEcu", "tooth_times_from_truth",
            "constant_speed_tooth_times", "inject_faults"]
@@ -132,7 +131,7 @@ class SimEcu:
         self.gap = self.position == 0
 
     @classmethod
-    def from_testbed(cls, testbed, **kwargs) -> "SimEcu":
+    def from_testbed(cls, testbed, **kwargs) -> SimEcu:
         """Run ``testbed`` (a SimTestBed in test-point mode) and take its crank's teeth."""
         wheel = kwargs.get("wheel") or ToothWheelConfig()
         t, pos = tooth_times_from_truth(testbed.blocks(), wheel)

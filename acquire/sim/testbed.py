@@ -16,13 +16,21 @@ the same seed and configuration give identical blocks, bit for bit.
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
-from crankpress.acquire.blocks import (AnalogBlock, AnalogChannel, CounterBlock,
-                                       CounterKind, Setpoint, TruthCycle, TruthEncoder,
-                                       TruthKinematics, TruthPressure)
+from crankpress.acquire.blocks import (
+    AnalogBlock,
+    AnalogChannel,
+    CounterBlock,
+    CounterKind,
+    Setpoint,
+    TruthCycle,
+    TruthEncoder,
+    TruthKinematics,
+    TruthPressure,
+)
 from crankpress.acquire.sim import combustion as cb
 from crankpress.acquire.sim import dynamics as dyn
 from crankpress.acquire.sim import sensors as sn
