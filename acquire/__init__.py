@@ -1,6 +1,6 @@
 """Acquisition: sources (simulated test bed, ...) and lossless MCAP recording."""
 
-from .blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, Setpoint
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, Setpoint
 from .sources import Source, SourceError, source_class
 
 __all__ = [

@@ -4,11 +4,11 @@
 (:mod:`crankpress.acquire.can_source`) or from a log file
 (:mod:`crankpress.acquire.can_import`) - and returns typed blocks:
 
-* :class:`~crankpress.acquire.blocks.CanFrameBlock`: the frames of the stream's two
+* :class:`~crankpress.recording.blocks.CanFrameBlock`: the frames of the stream's two
   identifiers exactly as received (duplicates and all), on ``/raw/can/<bus>``;
-* :class:`~crankpress.acquire.blocks.ToothBlock`: the teeth, in sequence order, on
+* :class:`~crankpress.recording.blocks.ToothBlock`: the teeth, in sequence order, on
   ``/raw/teeth/<wheel>``; a new block starts after lost teeth;
-* :class:`~crankpress.acquire.blocks.Marker` on ``/events`` for every fault: lost frames
+* :class:`~crankpress.recording.blocks.Marker` on ``/events`` for every fault: lost frames
   (sequence gaps), duplicated, out-of-order and late frames, lost teeth, timer wrap,
   malformed frames, status mismatches. Nothing is silently bridged.
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .blocks import CanFrameBlock, Marker, ToothBlock
+from ..recording.blocks import CanFrameBlock, Marker, ToothBlock
 from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
 from .sources import SourceError
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from .sampled_edges import counter_block, extract_edges, find_gaps, tooth_block
 from .sources import SourceError
 

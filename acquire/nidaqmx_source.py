@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from .sources import Source, SourceError
 
 if sys.version_info >= (3, 11):

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .blocks import CounterBlock, CounterKind, ToothBlock
+from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
 
 __all__ = ["EdgeState", "extract_edges", "find_gaps", "tooth_block", "counter_block"]
 

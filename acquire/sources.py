@@ -1,6 +1,6 @@
 """Acquisition sources: one small base class and a name registry.
 
-A source yields typed blocks (:mod:`crankpress.acquire.blocks`) in acquisition order and
+A source yields typed blocks (:mod:`crankpress.recording.blocks`) in acquisition order and
 describes itself through JSON-able metadata sections. Concrete sources live in their own
 modules and are imported lazily by name, the way python-can's interfaces are, so a
 missing optional driver only matters when that source is asked for.

@@ -11,13 +11,13 @@ import argparse
 import numpy as np
 import scipy.signal
 
-from crankpress.acquire.blocks import CounterBlock, TruthKinematics
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.edges import EdgeState, edges_step
 from crankpress.process.kinematics import kinematics_flush, kinematics_init, kinematics_step
 from crankpress.process.order_filter import order_filter_sos
 from crankpress.process.revolutions import RevolutionState, revolutions_step
+from crankpress.recording.blocks import CounterBlock, TruthKinematics
 
 
 def grids_of(blocks, cal):

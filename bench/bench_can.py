@@ -26,8 +26,8 @@ import can
 from crankpress.acquire.can_frames import FrameLayout
 from crankpress.acquire.can_source import CanToothSource
 from crankpress.acquire.can_stream import ToothStreamDecoder
-from crankpress.acquire.recorder import Recorder
 from crankpress.acquire.sim.ecu import EcuConfig, SimEcu, ToothWheelConfig, constant_speed_tooth_times
+from crankpress.recording.recorder import Recorder
 
 RPM = 7000.0
 

@@ -26,14 +26,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from crankpress.acquire.blocks import CounterBlock
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process import pipeline as P
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
 from crankpress.process.offline import COALESCE_S
+from crankpress.recording.blocks import CounterBlock
+from crankpress.recording.reader import open_recording
 
 RAW_TOPICS = ["/raw/adc", "/raw/encoder/rev", "/raw/encoder/deg"]
 STAGES = ["edges_step", "revolutions_step", "kinematics_step", "pressure_step", "cycles_step",

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-from crankpress.acquire import blocks as B
-from crankpress.acquire.recorder import Recorder
+from crankpress.recording import blocks as B
+from crankpress.recording.recorder import Recorder
 
 FS, NCH, BLOCK_S = 2.5e6, 8, 0.1
 

@@ -19,11 +19,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli.viewer import block_listener, open_job_viewer
 from crankpress.process.calibration import calibrate_recording
 from crankpress.process.offline import process_recording
-from crankpress.viz.commands import block_listener, open_job_viewer
 
 
 def main() -> None:

@@ -31,6 +31,10 @@ REV_DEG = 360.0
 N_CYLINDERS = 3
 #: Firing TDC of each cylinder in the cycle, deg (firing order 1-2-3).
 FIRING_TDC_DEG = (0.0, 240.0, 480.0)
+#: Start of the analysis window of engine cycle 0, deg: the firing TDC of cylinder 1 minus
+#: half a firing interval (720 / 3 / 2), so that each window holds every cylinder's
+#: firing TDC whole. Cycle ``k`` spans ``[CYCLE_START_DEG + 720 k, CYCLE_START_DEG + 720 (k + 1))``.
+CYCLE_START_DEG = -120.0
 #: Firing order, 1-based cylinder numbers.
 FIRING_ORDER = (1, 2, 3)
 #: Counter timebase of the test bed's counter card, Hz.

@@ -79,7 +79,7 @@ def add_demo(sub) -> None:
 
 
 def _record_once(source, path: Path, quiet: bool) -> None:
-    from .acquire.record import record
+    from .acquire.capture import record
 
     if path.exists():
         print(f"  reusing {path}")
@@ -105,7 +105,7 @@ def run_demo(args) -> int:
     import numpy as np
 
     from .acquire.sim.testbed import SimTestBed
-    from .model.commands import _progress_bar
+    from .cli.model import _progress_bar
     from .model.evaluate import format_table
     from .model.ragd import RagdConfig
     from .model.workflow import Split, cycle_theta0_deg, evaluate, load_bundle, save_bundle, train_bundle
@@ -195,15 +195,15 @@ def _view(args, out: Path, processed: Path, bundle, cs, split) -> None:
     """Write the .rrd (processed data, training curves, reconstruction) and spawn where possible."""
     import numpy as np
 
-    from .viz.commands import open_job_viewer
+    from .cli.viewer import open_job_viewer
 
     words = args.viewer or ["save", str(out / "demo.rrd")]
     viewer = open_job_viewer(argparse.Namespace(viewer=words), "crankpress demo", model=True, training=True)
     if viewer is None:
         print("  no viewer (--viewer none)")
         return
-    from .acquire.reader import open_recording
     from .model.predict import reconstruction_arrays
+    from .recording.reader import open_recording
     from .viz.log_blocks import BlockLogger, log_provenance, provenance_markdown
     from .viz.log_model import log_reconstruction, log_training
 

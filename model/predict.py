@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..acquire import blocks as B
-from ..acquire.recorder import Recorder
 from ..conventions import FIRING_TDC_DEG
+from ..recording import blocks as B
+from ..recording.recorder import Recorder
 from .evaluate import cycle_metrics
 from .workflow import cycle_theta0_deg, load_bundle, predictions
 

@@ -91,8 +91,8 @@ def sim_dataset(speed_rpm: float = 1000.0, load_nm: float = 10.0, cycles: int = 
         (true) kinematics; ``theta0_deg`` (-120 + 720 k); ``pressure_bar``
         (n_cycles, 720, 3).
     """
-    from crankpress.acquire.blocks import TruthKinematics, TruthPressure
     from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.recording.blocks import TruthKinematics, TruthPressure
 
     bed = SimTestBed(speed_rpm=speed_rpm, load_nm=load_nm, cycles=cycles, seed=seed)
     tp, tk = [], []

@@ -186,7 +186,7 @@ def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float =
 
 def calibrate_recording(path) -> EncoderCalibration:
     """Calibration table from a coast-down recording file."""
-    from ..acquire.reader import open_recording
+    from ..recording.reader import open_recording
 
     rec = open_recording(path)
     topics = ["/raw/encoder/rev", "/raw/encoder/deg"]

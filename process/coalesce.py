@@ -16,7 +16,7 @@ from operator import attrgetter
 
 import numpy as np
 
-from ..acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class AnalogRun:
     """Consecutive analogue blocks of one ADC (the same rate and channels, no sample lost
     between them), handed on as one item without copying their codes.
 
-    Reads like the :class:`~crankpress.acquire.blocks.AnalogBlock` it stands for.
+    Reads like the :class:`~crankpress.recording.blocks.AnalogBlock` it stands for.
     """
 
     blocks: tuple

@@ -774,7 +774,7 @@ def iter_cycle_outputs(blocks, calibration=None, pressure_config=None, cycles_co
     :func:`cycles_step` over ``blocks`` (other block types are ignored); the last output
     is that of :func:`cycles_flush`. The same stages, fed block by block, serve a live stream.
     """
-    from ..acquire.blocks import AnalogBlock, CounterBlock
+    from ..recording.blocks import AnalogBlock, CounterBlock
     from .coalesce import AnalogRun
     from .edges import EdgeState, edges_step
     from .pressure import PressureConfig, pressure_init, pressure_step

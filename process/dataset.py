@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..acquire import blocks as B
+from ..recording import blocks as B
 
 METRIC_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
                  "mfb10_deg", "mfb50_deg", "mfb90_deg")
@@ -148,7 +148,7 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
 
 def load_cycles(path) -> CycleSet:
     """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
-    from ..acquire.reader import open_recording
+    from ..recording.reader import open_recording
 
     rec = open_recording(path)
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]

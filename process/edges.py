@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..acquire.blocks import CounterBlock, CounterKind
+from ..recording.blocks import CounterBlock, CounterKind
 from .state import evolve
 
 

@@ -11,9 +11,9 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import __version__
-from ..acquire import blocks as B
-from ..acquire.reader import open_recording
-from ..acquire.recorder import Recorder
+from ..recording import blocks as B
+from ..recording.reader import open_recording
+from ..recording.recorder import Recorder
 from .calibration import EncoderCalibration
 from .coalesce import coalesce
 from .pipeline import PipelineConfig, pipeline_flush, pipeline_init, pipeline_step

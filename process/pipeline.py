@@ -18,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
-from ..acquire import blocks as B
 from ..engine import EngineGeometry
+from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step

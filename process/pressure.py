@@ -35,7 +35,7 @@ are kept until all their grid points are made, so a block that holds a break (e.
 coalesced offline run) loses nothing before it.
 
 Stage contract: ``pressure_step(state, item) -> (state, PressureOut)`` with ``item`` an
-:class:`~crankpress.acquire.blocks.AnalogBlock` (or a :class:`~.coalesce.AnalogRun` of
+:class:`~crankpress.recording.blocks.AnalogBlock` (or a :class:`~.coalesce.AnalogRun` of
 them) or a :class:`~crankpress.process.revolutions.Revolutions`, in any interleaving; pure. Each
 output value depends only on the samples and nodes of its own stencil, computed by the
 same arithmetic, so the output does not depend on how the input was split (bit-exact).
@@ -51,7 +51,7 @@ import numba
 import numpy as np
 import scipy.signal
 
-from ..acquire.blocks import AnalogBlock
+from ..recording.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .interp import _lagrange4_grid

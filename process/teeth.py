@@ -3,7 +3,7 @@
 A production crank wheel carries ``teeth - missing`` teeth (58 on a 60-2 wheel) at a
 nominal pitch of ``360 / teeth`` deg, with a gap of ``missing + 1`` pitches after the last
 one. The ECU (or a capture board) latches every tooth with a free-running timer and
-numbers the teeth it sends (:class:`~crankpress.acquire.blocks.ToothBlock`; over CAN,
+numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; over CAN,
 :mod:`crankpress.acquire.can_stream`). This stage
 
 * unwraps the timer into int64 ticks since the first tooth (wrap-safe);
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from ..acquire.blocks import ToothBlock
+from ..recording.blocks import ToothBlock
 from .calibration import EncoderCalibration
 from .edges import _unwrap
 from .kinematics import KinematicsState, kinematics_init

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.interpolate
 
 from .. import __version__
-from ..acquire.blocks import ToothBlock
+from ..recording.blocks import ToothBlock
 from .calibration import SPLINE_DEGREE, CalibrationError, read_text, save_new, table_fields, table_to_json
 from .teeth import teeth_init, teeth_step
 

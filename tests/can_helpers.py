@@ -4,10 +4,10 @@ import functools
 
 import numpy as np
 
-from crankpress.acquire.blocks import CanFrameBlock, Marker, ToothBlock
 from crankpress.acquire.can_frames import FrameLayout
 from crankpress.acquire.sim.ecu import EcuConfig, SimEcu
 from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.recording.blocks import CanFrameBlock, Marker, ToothBlock
 
 CLASSIC = FrameLayout()
 FD = FrameLayout(fd=True)

@@ -45,10 +45,10 @@ def digest(recording, fields: dict | None = None) -> dict:
 
 
 def main(path: str) -> None:
-    from crankpress.acquire.reader import open_recording
-    from crankpress.acquire.record import record
+    from crankpress.acquire.capture import record
     from crankpress.acquire.sim.config import SimConfig
     from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.recording.reader import open_recording
 
     cfg = SimConfig().replace(adc={"sample_rate_hz": 20e3})
     record(SimTestBed(cfg, speed_rpm=1000, load_nm=10, cycles=6, seed=11), path, progress=False)

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from can_helpers import CLASSIC, FD, assert_blocks_equal, ecu, fault_totals, of, teeth_of
 
-from crankpress.acquire.blocks import ToothBlock
 from crankpress.acquire.can_import import CanLogSource
 from crankpress.acquire.can_source import CanToothSource
 from crankpress.acquire.sim.ecu import inject_faults
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
+from crankpress.recording.blocks import ToothBlock
 
 WRITERS = {".blf": can.BLFWriter, ".asc": can.ASCWriter, ".log": can.CanutilsLogWriter,
            ".trc": can.TRCWriter}
@@ -106,7 +106,7 @@ def test_cli_import_can_log(tmp_path, capsys):
     assert main(["import", str(path), "-o", str(out), "-q"]) == 0
     text = capsys.readouterr().out
     assert "ToothBlock" in text and "timer_wrap=" in text
-    from crankpress.acquire.reader import open_recording
+    from crankpress.recording.reader import open_recording
 
     rec = open_recording(out)
     assert sum(len(b) for b in rec.blocks("/raw/teeth/crank")) == ecu(False).t_s.size

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from can_helpers import CLASSIC, FD, ecu, fault_totals, of, teeth_of
 
-from crankpress.acquire.blocks import CanFrameBlock, ToothBlock
 from crankpress.acquire.can_source import CanToothSource
 from crankpress.acquire.can_stream import ToothStreamDecoder
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.ecu import inject_faults
+from crankpress.recording.blocks import CanFrameBlock, ToothBlock
+from crankpress.recording.reader import open_recording
 
 
 def _live(frames, layout, channel, tmp_path):

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crankpress.acquire import blocks as B
-from crankpress.acquire import codec
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.recorder import Recorder
+from crankpress.recording import blocks as B
+from crankpress.recording import codec
+from crankpress.recording.reader import open_recording
+from crankpress.recording.recorder import Recorder
 
 CH = B.AnalogChannel("p_cyl1", "bar", 20 / 2**14, 0.0, 15.0, 0.0, "piezo")
 CH2 = B.AnalogChannel("p_man", "bar", 20 / 2**14, 0.0, 0.25, 0.0, "map")

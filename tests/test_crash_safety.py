@@ -9,8 +9,8 @@ import time
 import numpy as np
 from mcap.reader import make_reader
 
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.recover import recover
+from crankpress.recording.reader import open_recording
+from crankpress.recording.recover import recover
 
 ARGS = ["--rpm", "1000", "--load", "10", "--cycles", "150", "--seed", "7", "-q"]
 

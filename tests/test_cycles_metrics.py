@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from test_pressure import calibration, split_blocks
 
-from crankpress.acquire.blocks import AnalogBlock, CounterBlock, TruthCycle, TruthPressure
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
 from crankpress.process.cycles import CyclesConfig, FiringTdcError, cycles_init, cycles_step, process_blocks
 from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
 from crankpress.process.metrics import cycle_metrics, imep_bar, pmax_refined, point_statistics
 from crankpress.process.pressure import AngleTrace, PressureOut
+from crankpress.recording.blocks import AnalogBlock, CounterBlock, TruthCycle, TruthPressure
 
 GEOM = EngineGeometry()
 #: MFB50 of a Wiebe function with a = 5, m = 2: soc + duration * (ln 2 / 5)^(1/3)

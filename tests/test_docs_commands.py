@@ -40,10 +40,10 @@ def make_user_files(work: Path) -> None:
     from can_helpers import ecu
     from test_tdms_import import _write_tdms
 
-    from crankpress.acquire.reader import open_recording
-    from crankpress.acquire.record import record
+    from crankpress.acquire.capture import record
     from crankpress.acquire.sim.config import SimConfig
     from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.recording.reader import open_recording
 
     rec_dir = work / "recordings"
     rec_dir.mkdir(exist_ok=True)

@@ -62,7 +62,7 @@ def run_doctests(name: str):
 
 
 def test_the_walk_finds_every_stage():
-    for name in ("crankpress.cli", "crankpress.acquire.recorder", "crankpress.acquire.sim.testbed",
+    for name in ("crankpress.cli", "crankpress.recording.recorder", "crankpress.acquire.sim.testbed",
                  "crankpress.process.teeth", "crankpress.model.ragd", "crankpress.viz.blueprint"):
         assert name in MODULES
     assert set(KNOWN_FAILING) <= set(MODULES), "a known-failing module is gone: drop it from KNOWN_FAILING"
@@ -81,7 +81,7 @@ def test_examples_are_collected():
     """The examples exist and are run (a broken walk or finder would pass vacuously)."""
     attempted = {name: run_doctests(name)[1] for name in MODULES if name not in KNOWN_FAILING}
     assert sum(attempted.values()) > 0
-    for name in ("crankpress.acquire.sampled_edges", "crankpress.acquire.can_stream", "crankpress.acquire.recorder",
+    for name in ("crankpress.acquire.sampled_edges", "crankpress.acquire.can_stream", "crankpress.recording.recorder",
                  "crankpress.process.teeth", "crankpress.model.ragd", "crankpress.model.io",
                  "crankpress.model.evaluate", "crankpress.model.narx"):
         assert attempted[name] > 0, f"no examples run in {name}"

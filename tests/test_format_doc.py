@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from crankpress.acquire import blocks as B
-from crankpress.acquire.recorder import Recorder
-from crankpress.acquire.schema import proto_text
+from crankpress.recording import blocks as B
+from crankpress.recording.recorder import Recorder
+from crankpress.recording.schema import proto_text
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "recording-format.md"
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from golden_tool import digest
 
-from crankpress.acquire.reader import open_recording
+from crankpress.recording.reader import open_recording
 
 GOLDEN = Path(__file__).resolve().parents[1] / "recordings" / "golden" / "sim_v1.mcap"
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 
 RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")

@@ -21,7 +21,7 @@ from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Meta
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
-from crankpress.acquire.mcap_writer import MCAP_MAGIC, LevelledWriter
+from crankpress.recording.mcap_writer import MCAP_MAGIC, LevelledWriter
 
 SCHEMA_DATA = b"\x0a\x10fake descriptor set" * 3
 RAMP = bytes(k // 16 for k in range(16 * 256))

@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from crankpress.acquire.blocks import CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.cycles import iter_cycle_outputs, process_blocks
 from crankpress.process.metrics import cycle_metrics, cycle_metrics_reference
+from crankpress.recording.blocks import CounterBlock
 
 FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
           "mfb10_deg", "mfb50_deg", "mfb90_deg", "heat_j")

@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.model.workflow import evaluate, load_bundle
 from crankpress.process.dataset import load_cycles
+from crankpress.recording.reader import open_recording
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import re
 import pytest
 
 from crankpress.cli import main
-from crankpress.model.study import KEY_ROWS, MULTI, ROWS, StudySettings, plan, recording_points
 from crankpress.model.workflow import METHODS
+from crankpress.study import KEY_ROWS, MULTI, ROWS, StudySettings, plan, recording_points
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_seed_spread_and_raw_numbers(report):
     files = sorted((d / "rec").glob("*.mcap"))
     assert len(files) == 1 + 2 * len(recording_points(s))
     mtimes = [f.stat().st_mtime_ns for f in files]
-    from crankpress.model.study import prepare_recordings
+    from crankpress.study import prepare_recordings
 
     prepare_recordings(StudySettings.quick_settings(work_dir=str(d / "rec")))
     assert [f.stat().st_mtime_ns for f in files] == mtimes

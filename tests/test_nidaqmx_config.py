@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from crankpress.acquire import nidaqmx_source as nd
-from crankpress.acquire.blocks import CounterKind
 from crankpress.acquire.sources import SourceError
+from crankpress.recording.blocks import CounterKind
 
 TOML = """
 [trigger]

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock, TruthPressure
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.edges import EdgeState, edges_step
@@ -23,6 +22,7 @@ from crankpress.process.pressure import (
     pressure_step,
 )
 from crankpress.process.revolutions import RevolutionState, revolutions_step
+from crankpress.recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, TruthPressure
 
 
 @functools.cache

@@ -5,13 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.dataset import cycle_set, load_cycles
 from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+from crankpress.recording.reader import open_recording
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +85,8 @@ def test_record_with_live_processing_equals_offline(files, tmp_path):
 
 def test_coalescing_keeps_gaps_and_output(files):
     """Offline runs of ~1 s hold the same samples; a lost block is never merged over."""
-    from crankpress.acquire.blocks import AnalogBlock
     from crankpress.process.coalesce import AnalogRun, coalesce
+    from crankpress.recording.blocks import AnalogBlock
 
     rec = open_recording(files / "run.mcap")
     raw = [b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"])]

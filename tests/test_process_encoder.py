@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from crankpress.acquire.blocks import CounterBlock, TruthEncoder, TruthKinematics
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.sensors import unwrap_ticks
 from crankpress.acquire.sim.testbed import SimTestBed
@@ -20,6 +19,7 @@ from crankpress.process.interp import lagrange4
 from crankpress.process.kinematics import kinematics_flush, kinematics_init, kinematics_step
 from crankpress.process.order_filter import order_filter_sos
 from crankpress.process.revolutions import RevolutionState, revolutions_step
+from crankpress.recording.blocks import CounterBlock, TruthEncoder, TruthKinematics
 
 
 def counters(blocks):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crankpress.acquire.blocks import AnalogBlock, AnalogChannel, CounterBlock
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
 from crankpress.process.edges import EdgeState, edges_step
@@ -23,6 +22,7 @@ from crankpress.process.pressure import (
     pressure_step,
 )
 from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
+from crankpress.recording.blocks import AnalogBlock, AnalogChannel, CounterBlock
 
 
 def test_fir_decimate3_and_4_match_numpy_convolution_and_general_kernel():

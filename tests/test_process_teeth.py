@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from crankpress.acquire.blocks import ToothBlock, TruthKinematics
 from crankpress.acquire.can_stream import ToothStreamDecoder
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.ecu import ToothWheelConfig
@@ -24,6 +23,7 @@ from crankpress.process.kinematics import kinematics_flush, kinematics_step
 from crankpress.process.order_filter import order_filter_sos
 from crankpress.process.teeth import _sync_teeth, teeth_init, teeth_step, tooth_kinematics_init
 from crankpress.process.tooth_calibration import ToothCalibration, learn_tooth_angles
+from crankpress.recording.blocks import ToothBlock, TruthKinematics
 
 WHEEL = ToothWheelConfig()
 TIMER_HZ = 10_000_000

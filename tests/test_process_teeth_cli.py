@@ -4,8 +4,8 @@ import can
 import numpy as np
 from can_helpers import ecu
 
-from crankpress.acquire.reader import open_recording
 from crankpress.cli import main
+from crankpress.recording.reader import open_recording
 
 
 def test_can_log_processes_to_tooth_kinematics(tmp_path, capsys):
@@ -30,9 +30,9 @@ def test_calibrate_learns_tooth_angles_from_a_tooth_coast_down(tmp_path):
     """`crankpress calibrate` on a recording of tooth blocks (a wheel with a known pattern)."""
     from test_process_teeth import tooth_blocks, tooth_times, wheel_pattern_deg
 
-    from crankpress.acquire.recorder import Recorder
     from crankpress.acquire.sim.testbed import SimTestBed
     from crankpress.process.tooth_calibration import ToothCalibration
+    from crankpress.recording.recorder import Recorder
 
     pattern = wheel_pattern_deg()
     blocks = tooth_blocks(*tooth_times(list(SimTestBed(mode="coast_down", seed=0).blocks()), pattern))

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from crankpress.acquire import blocks as B
-from crankpress.acquire.reader import IncompleteRecordingError, RecordingError, open_recording
-from crankpress.acquire.recorder import Recorder, RecordingExistsError
-from crankpress.acquire.recover import recover
 from crankpress.cli import main
+from crankpress.recording import blocks as B
+from crankpress.recording.reader import IncompleteRecordingError, RecordingError, open_recording
+from crankpress.recording.recorder import Recorder, RecordingExistsError
+from crankpress.recording.recover import recover
 
 
 def write_many(path, n=30):

@@ -1,6 +1,6 @@
 """Same seed -> the same recording, byte for byte; another seed -> another recording."""
 
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 
 

@@ -119,7 +119,7 @@ def test_csv_import_of_a_sampled_pickup(tmp_path, capsys):
                  'kind = "teeth"\nlow = -0.5\nhigh = 0.5\nteeth = 60\nmissing = 2\n')
     out = tmp_path / "scope.mcap"
     assert main(["import", str(csv), "--map", str(m), "-o", str(out), "-q"]) == 0
-    from crankpress.acquire.reader import open_recording
+    from crankpress.recording.reader import open_recording
 
     blocks = open_recording(out).blocks("/raw/teeth/crank")
     ticks = np.concatenate([b.ticks for b in blocks]).astype(np.int64)

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import scipy.signal as ss
 
-from crankpress.acquire.blocks import CounterKind
 from crankpress.acquire.sim import sensors
 from crankpress.acquire.sim.combustion import OperatingPointError, friction_torque_nm
 from crankpress.acquire.sim.config import SimConfig, SimConfigError
 from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.recording.blocks import CounterKind
 
 TB = 80e6
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from test_cycles_metrics import processed
 
-from crankpress.acquire.blocks import TruthKinematics
 from crankpress.engine import EngineGeometry
 from crankpress.process.synthesis import (
     DEFAULT_INERTIA_KG_M2,
@@ -16,6 +15,7 @@ from crankpress.process.synthesis import (
     synthesise_cycle,
     synthesised_acceleration_rad_s2,
 )
+from crankpress.recording.blocks import TruthKinematics
 
 GEOM = EngineGeometry()
 

@@ -5,13 +5,13 @@ import pytest
 
 nptdms = pytest.importorskip("nptdms")
 
-from crankpress.acquire.reader import open_recording  # noqa: E402
-from crankpress.acquire.record import record  # noqa: E402
+from crankpress.acquire.capture import record  # noqa: E402
 from crankpress.acquire.sim.config import SimConfig  # noqa: E402
 from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
 from crankpress.acquire.sources import SourceError  # noqa: E402
 from crankpress.acquire.tdms_import import TdmsSource  # noqa: E402
 from crankpress.cli import main  # noqa: E402
+from crankpress.recording.reader import open_recording  # noqa: E402
 
 MAP = """
 [counters.rev]

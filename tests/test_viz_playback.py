@@ -10,10 +10,10 @@ import pytest
 pytest.importorskip("rerun")
 from rerun.chunk import RrdReader
 
-from crankpress.acquire.reader import open_recording
-from crankpress.acquire.record import record
+from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
+from crankpress.recording.reader import open_recording
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +38,8 @@ def test_view_writes_raw_topics(recording, tmp_path, capsys):
     assert {"/raw/encoder/deg/period_ticks", "/raw/encoder/rev/period_ticks", "/raw/adc/p_man_bar",
             "/testbed/setpoint/speed_rpm", "/provenance"} <= paths
     assert not any(p.startswith("/truth") for p in paths)
-    from crankpress.acquire.blocks import Kinematics
     from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    from crankpress.recording.blocks import Kinematics
 
     rec = open_recording(recording)
     raw = (b for t, _, b in rec.iter_messages() if not t.startswith("/truth"))
@@ -80,8 +80,8 @@ def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
     record(bed, src, progress=False)
     assert "trigger_angle_deg" not in open_recording(src).metadata
     # a file holding raw and derived topics (the phase then comes from its derived kinematics)
-    from crankpress.acquire.recorder import Recorder
     from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    from crankpress.recording.recorder import Recorder
     rec = open_recording(src)
     raw = [b for _, _, b in rec.iter_messages()]
     both = tmp_path / "untold_both.mcap"

@@ -28,8 +28,8 @@ import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from crankpress.acquire import blocks as B  # noqa: E402
-from crankpress.acquire.reader import open_recording  # noqa: E402
 from crankpress.cli import main  # noqa: E402
+from crankpress.recording.reader import open_recording  # noqa: E402
 from crankpress.viz import paths as P  # noqa: E402
 from crankpress.viz.blueprint import build_blueprint  # noqa: E402
 from crankpress.viz.log_blocks import BlockLogger  # noqa: E402

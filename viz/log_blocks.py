@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from ..acquire import blocks as B
+from ..recording import blocks as B
 from . import paths as P
 from .blueprint import series_style
 

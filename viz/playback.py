@@ -15,8 +15,8 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..acquire import blocks as B
-from ..acquire.reader import open_recording
+from ..recording import blocks as B
+from ..recording.reader import open_recording
 from .blueprint import build_blueprint
 from .log_blocks import BlockLogger, log_provenance, provenance_markdown
 from .log_model import log_reconstruction

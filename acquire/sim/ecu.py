@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from crankpress.acquire.blocks import TruthKinematics
 from crankpress.acquire.can_frames import CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic, pack_fd, pack_status
+from crankpress.recording.blocks import TruthKinematics
 
 __all__ = ["ToothWheelConfig", "EcuConfig", "SimEcu", "tooth_times_from_truth",
            "constant_speed_tooth_times", "inject_faults"]

@@ -20,7 +20,13 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from crankpress.acquire.blocks import (
+from crankpress.acquire.sim import combustion as cb
+from crankpress.acquire.sim import dynamics as dyn
+from crankpress.acquire.sim import sensors as sn
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sources import Source, SourceError
+from crankpress.conventions import rpm_to_rad_s
+from crankpress.recording.blocks import (
     AnalogBlock,
     AnalogChannel,
     CounterBlock,
@@ -31,12 +37,6 @@ from crankpress.acquire.blocks import (
     TruthKinematics,
     TruthPressure,
 )
-from crankpress.acquire.sim import combustion as cb
-from crankpress.acquire.sim import dynamics as dyn
-from crankpress.acquire.sim import sensors as sn
-from crankpress.acquire.sim.config import SimConfig
-from crankpress.acquire.sources import Source, SourceError
-from crankpress.conventions import rpm_to_rad_s
 
 __all__ = ["SimTestBed"]
 

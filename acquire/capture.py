@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .recorder import Recorder
+from ..recording.recorder import Recorder
 
 
 @dataclass

@@ -7,7 +7,7 @@ import inspect
 import sys
 from pathlib import Path
 
-from .workflow import INPUTS
+from ..model.workflow import INPUTS
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
               "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
@@ -27,9 +27,9 @@ def _default(func, name: str):
 
 
 def add_train(sub) -> None:
-    from .narx import NarxConfig
-    from .ragd import RagdConfig
-    from .workflow import Split
+    from ..model.narx import NarxConfig
+    from ..model.ragd import RagdConfig
+    from ..model.workflow import Split
 
     p = sub.add_parser(
         "train",
@@ -80,7 +80,7 @@ def add_train(sub) -> None:
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    from ..viz.commands import add_viewer_argument
+    from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
     p.set_defaults(func=run_train)
@@ -104,11 +104,11 @@ def _progress_bar(total: int, quiet: bool):
 
 
 def run_train(args) -> int:
+    from ..model.evaluate import format_table
+    from ..model.narx import NarxConfig
+    from ..model.ragd import RagdConfig
+    from ..model.workflow import INPUTS, Split, cycle_theta0_deg, evaluate, save_bundle, train_bundle
     from ..process.dataset import load_cycles
-    from .evaluate import format_table
-    from .narx import NarxConfig
-    from .ragd import RagdConfig
-    from .workflow import INPUTS, Split, cycle_theta0_deg, evaluate, save_bundle, train_bundle
 
     if args.output.with_suffix(".json").exists():
         raise FileExistsError(f"{args.output.with_suffix('.json')} exists; choose another -o stem")
@@ -140,13 +140,13 @@ def show_training(args, bundle, cs, index, name: str) -> None:
     """Training curves and the test cycles' reconstruction in the viewer (if one is asked for)."""
     import numpy as np
 
-    from ..viz.commands import open_job_viewer
+    from .viewer import open_job_viewer
 
     viewer = open_job_viewer(args, name, model=True, training=True)
     if viewer is None:
         return
+    from ..model.predict import reconstruction_arrays
     from ..viz.log_model import log_reconstruction, log_training
-    from .predict import reconstruction_arrays
 
     curves = bundle.curves["RAGD"]
     epochs = np.arange(1, len(curves["val_rmse_bar"]) + 1)
@@ -191,9 +191,9 @@ def scored_index(bundle, cs):
 
 
 def run_evaluate(args) -> int:
+    from ..model.evaluate import format_table
+    from ..model.workflow import evaluate, load_bundle
     from ..process.dataset import load_cycles
-    from .evaluate import format_table
-    from .workflow import evaluate, load_bundle
 
     bundle = load_bundle(args.model)
     cs = load_cycles(args.file)
@@ -224,23 +224,23 @@ def add_predict(sub) -> None:
     p.add_argument("file", type=Path, help="processed recording")
     p.add_argument("-o", "--output", type=Path, required=True, help="output MCAP")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    from ..viz.commands import add_viewer_argument
+    from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
     p.set_defaults(func=run_predict)
 
 
 def run_predict(args) -> int:
-    from ..viz.commands import open_job_viewer
-    from .predict import write_predictions
+    from ..model.predict import write_predictions
+    from .viewer import open_job_viewer
 
     n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite)
     viewer = open_job_viewer(args, args.output.name, model=True)
     if viewer is not None:
+        from ..model.predict import reconstruction_arrays
+        from ..model.workflow import load_bundle
         from ..process.dataset import load_cycles
         from ..viz.log_model import log_reconstruction
-        from .predict import reconstruction_arrays
-        from .workflow import load_bundle
 
         viewer.call(log_reconstruction, **reconstruction_arrays(load_bundle(args.model), load_cycles(args.file)))
         viewer.close()
@@ -249,7 +249,7 @@ def run_predict(args) -> int:
 
 
 def add_study(sub) -> None:
-    from .study import StudySettings
+    from ..study import StudySettings
 
     s = StudySettings
     p = sub.add_parser(
@@ -291,7 +291,7 @@ def add_study(sub) -> None:
 
 
 def run_study_cmd(args) -> int:
-    from .study import StudySettings, run_study
+    from ..study import StudySettings, run_study
 
     kw = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
     for name in ("epochs", "cycles", "train_cycles", "seeds"):

@@ -2,7 +2,7 @@
 
 The table :data:`MESSAGES` is the single definition of every message: the protobuf
 descriptors embedded in each MCAP file, the ``.proto`` text in docs/ and the block codec
-(:mod:`crankpress.acquire.codec`) are all generated from it, so they cannot disagree.
+(:mod:`crankpress.recording.codec`) are all generated from it, so they cannot disagree.
 No generated ``_pb2`` code and no protoc are needed.
 
 Field kinds

@@ -1,7 +1,7 @@
 """Block <-> protobuf bytes, and which topic each block goes to.
 
 The conversion is generic: a block's dataclass fields map by name onto the fields of
-the message of the same name in :data:`crankpress.acquire.schema.MESSAGES`.
+the message of the same name in :data:`crankpress.recording.schema.MESSAGES`.
 Arrays travel as raw little-endian bytes (``np.frombuffer`` on the way back), so a round
 trip is bit-exact and costs next to nothing at test-bed data rates.
 """

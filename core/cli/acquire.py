@@ -22,7 +22,7 @@ def _default_output(args) -> Path:
 
 def add_layout_arguments(p) -> None:
     """The CAN tooth-stream options shared by ``record --source can`` and ``import``."""
-    from .can_frames import FrameLayout
+    from ..acquire.can_frames import FrameLayout
 
     g = p.add_argument_group("CAN tooth stream (--source can, CAN log import)")
     g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=FrameLayout.tooth_id,
@@ -36,7 +36,7 @@ def add_layout_arguments(p) -> None:
 
 
 def add_record(sub) -> None:
-    from .sim.config import AdcConfig
+    from ..acquire.sim.config import AdcConfig
 
     p = sub.add_parser(
         "record",
@@ -83,19 +83,19 @@ def add_record(sub) -> None:
                    help="run the processing chain block by block beside the recording and write "
                         "its derived topics to <output>_processed.mcap (and to the viewer)")
     g.add_argument("--encoder", type=Path, help="encoder calibration for --process (from `crankpress calibrate`)")
-    from ..viz.commands import add_viewer_argument
+    from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
     p.set_defaults(func=run_record)
 
 
 def _make_source(args):
-    from .sources import source_class
+    from ..acquire.sources import source_class
 
     cls = source_class(args.source)
     if args.source != "sim":  # hardware and file sources build themselves from the options
         return cls.from_args(args)
-    from .sim.config import SimConfig
+    from ..acquire.sim.config import SimConfig
 
     config = SimConfig.from_toml(args.config) if args.config else SimConfig()
     if args.sample_rate:
@@ -111,7 +111,7 @@ def _live_processing(args, source, out, viewer_listeners):
     from ..process.calibration import EncoderCalibration
     from ..process.live import LivePipeline
     from ..process.pipeline import PipelineConfig
-    from .recorder import Recorder
+    from ..recording.recorder import Recorder
 
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     meta = source.metadata()
@@ -126,14 +126,14 @@ def _live_processing(args, source, out, viewer_listeners):
 
 
 def run_record(args) -> int:
-    from .record import record
+    from ..acquire.capture import record
 
     out = args.output or _default_output(args)
     if out.exists() and not args.overwrite:
         print(f"error: {out} exists; crankpress never overwrites a recording "
               "(choose another -o name, or pass --overwrite)", file=sys.stderr)
         return 2
-    from ..viz.commands import block_listener, open_job_viewer
+    from .viewer import block_listener, open_job_viewer
 
     source = _make_source(args)
     viewer = open_job_viewer(args, out.name, raw=True)
@@ -208,9 +208,9 @@ def add_import(sub) -> None:
 
 
 def _import_source(args):
-    from .can_import import CAN_LOG_SUFFIXES, CanLogSource
-    from .can_source import layout_from_args
-    from .sources import SourceError, source_class
+    from ..acquire.can_import import CAN_LOG_SUFFIXES, CanLogSource
+    from ..acquire.can_source import layout_from_args
+    from ..acquire.sources import SourceError, source_class
 
     suffix = args.file.suffix.lower()
     if suffix in (".tdms", ".csv"):
@@ -226,7 +226,7 @@ def _import_source(args):
 
 
 def run_import(args) -> int:
-    from .record import record
+    from ..acquire.capture import record
 
     if args.output.exists() and not args.overwrite:
         print(f"error: {args.output} exists; crankpress never overwrites a recording "
@@ -289,7 +289,7 @@ def _fmt_section(value, indent="    ") -> list[str]:
 
 
 def run_info(args) -> int:
-    from .reader import open_recording
+    from ..recording.reader import open_recording
 
     rec = open_recording(args.file)
     topics = rec.topics()
@@ -346,7 +346,7 @@ def add_recover(sub) -> None:
 
 
 def run_recover(args) -> int:
-    from .recover import recover
+    from ..recording.recover import recover
 
     report = recover(args.file, args.output, overwrite=args.overwrite)
     state = "was already complete" if report.was_complete else "was cut off"
@@ -374,7 +374,7 @@ def add_sim_config(sub) -> None:
 
 
 def run_sim_config(args) -> int:
-    from .sim.config import SimConfig
+    from ..acquire.sim.config import SimConfig
 
     text = SimConfig().to_toml()
     if args.output is None:

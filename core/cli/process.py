@@ -36,15 +36,15 @@ def add_calibrate(sub) -> None:
 def run_calibrate(args) -> int:
     import numpy as np
 
-    from ..acquire.reader import open_recording
-    from .calibration import calibrate_from_blocks
+    from ..process.calibration import calibrate_from_blocks
+    from ..recording.reader import open_recording
 
     if args.output.exists():
         raise FileExistsError(f"{args.output} exists; choose another name for the calibration")
     rec = open_recording(args.file)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
     if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
-        from .tooth_calibration import learn_tooth_angles_from_blocks
+        from ..process.tooth_calibration import learn_tooth_angles_from_blocks
 
         tcal = learn_tooth_angles_from_blocks((b for _, _, b in rec.iter_messages(teeth[:1])),
                                               method=args.method, source=args.file.name)
@@ -98,23 +98,23 @@ def add_process(sub) -> None:
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    from ..viz.commands import add_viewer_argument
+    from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
     p.set_defaults(func=run_process)
 
 
 def run_process(args) -> int:
-    from .calibration import EncoderCalibration
-    from .offline import format_summary, process_recording
+    from ..process.calibration import EncoderCalibration
+    from ..process.offline import format_summary, process_recording
 
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
-    from ..acquire.reader import open_recording
+    from ..recording.reader import open_recording
 
     topics = [t.topic for t in open_recording(args.file).topics()]
     if not any(t.startswith("/raw/encoder/") for t in topics) and any(t.startswith("/raw/teeth/") for t in topics):
-        from .offline import process_tooth_recording
-        from .tooth_calibration import ToothCalibration
+        from ..process.offline import process_tooth_recording
+        from ..process.tooth_calibration import ToothCalibration
 
         tcal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if tcal is None:
@@ -125,7 +125,7 @@ def run_process(args) -> int:
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
-    from ..viz.commands import block_listener, open_job_viewer
+    from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,

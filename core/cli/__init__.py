@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
+from .. import __version__
 
 DESCRIPTION = """\
 crankpress - acquisition, processing and cylinder-pressure reconstruction for engine
@@ -24,11 +24,11 @@ typical session (docs/tutorial.md walks through it):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from .acquire.commands import COMMANDS as ACQUIRE
-    from .demo import add_demo
-    from .model.commands import COMMANDS as MODEL
-    from .process.commands import COMMANDS as PROCESS
-    from .viz.commands import COMMANDS as VIZ
+    from ..demo import add_demo
+    from .acquire import COMMANDS as ACQUIRE
+    from .model import COMMANDS as MODEL
+    from .process import COMMANDS as PROCESS
+    from .viewer import COMMANDS as VIZ
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -43,11 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status."""
-    from .acquire.reader import RecordingError
-    from .acquire.recorder import RecordingExistsError
-    from .acquire.sources import SourceError
-    from .model.io import ModelFileError
-    from .process.calibration import CalibrationError
+    from ..acquire.sources import SourceError
+    from ..model.io import ModelFileError
+    from ..process.calibration import CalibrationError
+    from ..recording.reader import RecordingError
+    from ..recording.recorder import RecordingExistsError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluate import cycle_metrics, summarise
-from .workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
+from .model.evaluate import cycle_metrics, summarise
+from .model.workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
            "concat_cycle_sets", "grid_scaling"]
@@ -114,7 +114,7 @@ def pipeline_fingerprint(calibration_file) -> str:
     """
     import hashlib
 
-    from .. import process
+    from . import process
 
     h = hashlib.sha256()
     for f in sorted(Path(process.__file__).parent.glob("*.py")):
@@ -129,10 +129,10 @@ def prepare_recordings(s: StudySettings, progress=None) -> dict:
 
     Existing files in the work folder are reused as they are, never overwritten.
     """
-    from ..acquire.record import record
-    from ..acquire.sim.testbed import SimTestBed
-    from ..process.calibration import EncoderCalibration, calibrate_recording
-    from ..process.offline import process_recording
+    from .acquire.capture import record
+    from .acquire.sim.testbed import SimTestBed
+    from .process.calibration import EncoderCalibration, calibrate_recording
+    from .process.offline import process_recording
 
     work = Path(s.work_dir)
     work.mkdir(parents=True, exist_ok=True)
@@ -160,7 +160,7 @@ def prepare_recordings(s: StudySettings, progress=None) -> dict:
 
 def concat_cycle_sets(sets):
     """One CycleSet holding the cycles of several (metadata of the first)."""
-    from ..process.dataset import CycleSet
+    from .process.dataset import CycleSet
 
     def cat(name):
         return np.concatenate([getattr(c, name) for c in sets])
@@ -213,8 +213,8 @@ def plan(s: StudySettings) -> list:
 
 
 def _configs(s: StudySettings, inputs, hidden, seed, theta0):
-    from .narx import NarxConfig
-    from .ragd import RagdConfig
+    from .model.narx import NarxConfig
+    from .model.ragd import RagdConfig
 
     narx = NarxConfig(n_inputs=len(inputs), input_delay=s.input_delay, output_delay=s.output_delay,
                       n_hidden=hidden or s.hidden, input_names=tuple(INPUTS[n][1] for n in inputs))
@@ -235,7 +235,7 @@ def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
     1000 and 2000 rpm), which keeps the speed dependence in the near-linear range of the
     logistic; ``"std"`` is the plain :meth:`Scaling.fit`.
     """
-    from .narx import Scaling
+    from .model.narx import Scaling
 
     sc = Scaling.fit(u_train, d_train)
     if how == "std" or "omega" not in inputs:
@@ -250,7 +250,7 @@ def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
 
 def _physical_on_alpha(cs_train, split, cs_test, index):
     """The physical inverse fitted on the processed acceleration (for rows without it)."""
-    from .baselines import PhysicalInverse
+    from .model.baselines import PhysicalInverse
 
     theta0 = cycle_theta0_deg(cs_train)
     phys = PhysicalInverse(input_index=0, theta0_deg=theta0, step_deg=cs_train.step_deg)
@@ -274,7 +274,7 @@ def _stability(curves: dict, bundle) -> dict:
 
 def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
     """Train one job and score it; returns plain data (picklable, JSON-able)."""
-    from ..process.dataset import load_cycles
+    from .process.dataset import load_cycles
 
     t0 = time.perf_counter()
     loaded = {}
@@ -585,7 +585,7 @@ def write_report(study) -> str:
     L.append("# Results: the paper's study on the simulated test bed\n")
     if s["quick"]:
         L.append("**QUICK MODE (smoke test): tiny settings, the numbers mean nothing.**\n")
-    L.append("Written by `crankpress study` (`model/study.py`); regenerate with the command under *Settings*. "
+    L.append("Written by `crankpress study` (`core/study.py`); regenerate with the command under *Settings*. "
              "Every figure is measured on cycles the model never saw in training or epoch selection. "
              "Methods: **RAGD** (closed-loop NARX trained fully recurrently), **teacher forced** (same network "
              "trained series-parallel, used closed loop), **physical inverse** (torque equation solved for the "

@@ -2,7 +2,7 @@
 
 Other commands take the live viewer option with::
 
-    from crankpress.viz.commands import add_viewer_argument, viewer_from_args
+    from crankpress.cli.viewer import add_viewer_argument, viewer_from_args
     add_viewer_argument(p)                     # in add_<command>
     viewer = viewer_from_args(args)            # in run_<command>; never raises
     listen = viewer.listener(BlockLogger)      # a listener for record(..., listeners=[listen])
@@ -28,7 +28,7 @@ def add_viewer_argument(parser: argparse.ArgumentParser, default: str = "none") 
 
 def viewer_spec_from_args(args):
     """The :class:`~crankpress.viz.stream.ViewerSpec` of parsed ``--viewer`` words (ValueError if bad)."""
-    from .stream import ViewerSpec
+    from ..viz.stream import ViewerSpec
 
     return ViewerSpec.parse(getattr(args, "viewer", None) or ["none"])
 
@@ -38,8 +38,8 @@ def viewer_from_args(args, *, blueprint=None, recording_name: str | None = None)
 
     An invalid ``--viewer`` raises ValueError (the CLI prints it and exits with status 2).
     """
-    from .blueprint import build_blueprint
-    from .stream import open_viewer
+    from ..viz.blueprint import build_blueprint
+    from ..viz.stream import open_viewer
 
     spec = viewer_spec_from_args(args)
     return open_viewer(spec, blueprint=blueprint if blueprint is not None else build_blueprint(),
@@ -55,8 +55,8 @@ def open_job_viewer(args, recording_name: str, **blueprint_options):
     spec = viewer_spec_from_args(args)
     if spec.mode == "none":
         return None
-    from .blueprint import build_blueprint
-    from .stream import open_viewer
+    from ..viz.blueprint import build_blueprint
+    from ..viz.stream import open_viewer
 
     warn = lambda msg: print(f"warning: viewer: {msg}", file=sys.stderr)  # noqa: E731
     return open_viewer(spec, blueprint=build_blueprint(**blueprint_options), recording_name=recording_name,
@@ -67,7 +67,7 @@ def block_listener(viewer, **logger_options):
     """A listener logging blocks to ``viewer`` in bulk (list with zero or one element)."""
     if viewer is None:
         return []
-    from .log_blocks import BlockLogger
+    from ..viz.log_blocks import BlockLogger
 
     return [viewer.listener(lambda rec: BlockLogger(rec, **logger_options))]
 
@@ -105,8 +105,8 @@ def add_view(sub) -> None:
 
 
 def run_view(args) -> int:
-    from .playback import view_recording
-    from .stream import ViewerSpec
+    from ..viz.playback import view_recording
+    from ..viz.stream import ViewerSpec
 
     if args.output is not None:
         if args.output.suffix != ".rrd":

@@ -5,7 +5,7 @@ metadata records and attachments (written first, so they survive a crash), then 
 chunks holding at most ``chunk_s`` seconds of data each, then the summary. Each chunk is
 flushed to the operating system as soon as it is complete, so a recorder killed at any
 moment leaves a file readable up to its last complete chunk (see
-:func:`crankpress.acquire.recover.recover`).
+:func:`crankpress.recording.recover.recover`).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ class Recorder:
     Examples
     --------
     >>> import tempfile
-    >>> from crankpress.acquire.reader import open_recording
+    >>> from crankpress.recording.reader import open_recording
     >>> from crankpress.acquire.sim.testbed import SimTestBed
     >>> tmp = tempfile.TemporaryDirectory()
     >>> path = Path(tmp.name) / "run.mcap"
