@@ -43,9 +43,13 @@ def test_every_message_of_the_golden_file_decodes_to_the_reader_block():
         assert _equal(b1, b2), (t1, ns1)
 
 
+def _schema(name: str) -> Schema:
+    return Schema(id=1, name=name, encoding="protobuf", data=b"")
+
+
 def test_foreign_schemas_are_left_to_other_factories():
     factory = DecoderFactory()
     assert factory.decoder_for("json", None) is None
-    assert factory.decoder_for("protobuf", Schema(id=1, name="foxglove.Log", encoding="protobuf", data=b"")) is None
-    assert factory.decoder_for("protobuf", Schema(id=1, name="crankpress.v1.NoSuchMessage", encoding="protobuf", data=b"")) is None
-    assert factory.decoder_for("protobuf", Schema(id=1, name="crankpress.v1.AnalogBlock", encoding="protobuf", data=b"")) is not None
+    assert factory.decoder_for("protobuf", _schema("foxglove.Log")) is None
+    assert factory.decoder_for("protobuf", _schema("crankpress.v1.NoSuchMessage")) is None
+    assert factory.decoder_for("protobuf", _schema("crankpress.v1.AnalogBlock")) is not None
