@@ -1,7 +1,7 @@
 """Acquisition: sources (simulated test bed, ...) and lossless MCAP recording."""
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, Setpoint
-from .sources import Source, SourceError, source_class
+from .sources import Option, Source, SourceError, SourceWarning, available_sources, source_class, source_for_file
 
 __all__ = [
     "AnalogBlock",
@@ -9,8 +9,12 @@ __all__ = [
     "CounterBlock",
     "CounterKind",
     "Marker",
+    "Option",
     "Setpoint",
     "Source",
     "SourceError",
+    "SourceWarning",
+    "available_sources",
     "source_class",
+    "source_for_file",
 ]

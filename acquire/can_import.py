@@ -12,8 +12,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from .can_frames import FrameLayout
+from .can_source import STREAM_OPTIONS
 from .can_stream import ToothStreamDecoder
-from .sources import Source, SourceError
+from .sources import Option, Source, SourceError
 
 __all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "read_can_log"]
 
@@ -21,21 +22,27 @@ __all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "read_can_log"]
 CAN_LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc")
 
 
-def read_can_log(path) -> Iterator:
-    """Yield the ``can.Message`` frames of a log file, in file order."""
+def _open_log(path):
+    """python-can's reader of the log ``path``; a SourceError naming it if there is none."""
     import can
 
-    path = Path(path)
     if not path.exists():
         raise SourceError(f"{path}: no such file")
     if path.suffix.lower() not in CAN_LOG_SUFFIXES:
         raise SourceError(f"{path}: not a CAN log this import reads "
                           f"({', '.join(CAN_LOG_SUFFIXES)})")
+    if path.stat().st_size == 0:
+        raise SourceError(f"{path}: the CAN log is empty")
     try:
-        reader = can.LogReader(str(path))
-    except Exception as exc:
+        return can.LogReader(str(path))
+    except Exception as exc:  # each format's reader fails its own way on a foreign file
         raise SourceError(f"{path}: cannot open as a CAN log: {exc}") from exc
-    with reader:
+
+
+def read_can_log(path) -> Iterator:
+    """Yield the ``can.Message`` frames of a log file, in file order."""
+    path = Path(path)
+    with _open_log(path) as reader:
         try:
             yield from reader
         except (ValueError, IndexError, KeyError, OSError) as exc:
@@ -58,13 +65,29 @@ class CanLogSource(Source):
     """
 
     name = "can-log"
+    suffixes = CAN_LOG_SUFFIXES
+    description = "CAN log (.blf, .asc, candump .log, .trc) of the tooth stream, read with python-can"
+    options = (
+        Option("--bus-channel", str, "bus name for the raw CAN topic /raw/can/<name> (default can0)", "can0"),
+        *STREAM_OPTIONS,
+    )
+    metadata_sections = ("can",)
 
     def __init__(self, path, *, layout: FrameLayout | None = None, bus_channel: str = "can0",
                  timer_hz: float | None = None, decoder_kwargs: dict | None = None):
         self.path = Path(path)
+        _open_log(self.path).stop()  # a missing or foreign file fails before any output exists
         self.layout = layout or FrameLayout()
         self.decoder = ToothStreamDecoder(self.layout, bus_channel=bus_channel,
                                           timer_hz=timer_hz, **(decoder_kwargs or {}))
+
+    @classmethod
+    def from_options(cls, path, *, bus_channel="can0", tooth_id=FrameLayout.tooth_id,
+                     status_id=FrameLayout.status_id, extended_id=False, fd=False, timer_hz=None,
+                     wheel=FrameLayout.channel) -> CanLogSource:
+        """The source of the log ``path`` from its :attr:`options`."""
+        layout = FrameLayout(tooth_id=tooth_id, status_id=status_id, extended=extended_id, fd=fd, channel=wheel)
+        return cls(path, layout=layout, bus_channel=bus_channel, timer_hz=timer_hz)
 
     def metadata(self) -> dict:
         return {"can": {"log_file": self.path.name, "layout": self.layout.to_dict(),
@@ -75,6 +98,8 @@ class CanLogSource(Source):
         dec = self.decoder
         for msg in read_can_log(self.path):
             yield from dec.feed_message(msg)
+        if dec.counts["frames"] == 0 and dec.counts["ignored_frames"] == 0:
+            raise SourceError(f"{self.path}: the CAN log holds no frames")
         if dec.counts["frames"] == 0:
             raise SourceError(
                 f"{self.path}: no frame with id 0x{self.layout.tooth_id:X} or "

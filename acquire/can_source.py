@@ -15,12 +15,31 @@ from collections.abc import Iterator
 
 from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder
-from .sources import Source, SourceError
+from .sources import Option, Source, SourceError
 
-__all__ = ["CanToothSource", "layout_from_args"]
+__all__ = ["CanToothSource", "STREAM_OPTIONS", "layout_from_args"]
+
+
+def parse_can_id(text: str) -> int:
+    """A CAN identifier written in decimal or as ``0x`` hex (``"0x3A0"`` -> 928)."""
+    return int(text, 0)
+
+
+#: Options of the tooth-stream layout, shared by the live source and the CAN log import.
+STREAM_OPTIONS = (
+    Option("--tooth-id", parse_can_id, f"identifier of the tooth frames (default 0x{FrameLayout.tooth_id:X})",
+           FrameLayout.tooth_id),
+    Option("--status-id", parse_can_id, f"identifier of the status frame (default 0x{FrameLayout.status_id:X})",
+           FrameLayout.status_id),
+    Option("--extended-id", bool, "the stream uses 29-bit identifiers", False),
+    Option("--fd", bool, "CAN FD variant of the layout (64-byte tooth frames)", False),
+    Option("--timer-hz", float, "device timer frequency, Hz (default: from the status frame)"),
+    Option("--wheel", str, f"wheel name in the recording (default {FrameLayout.channel})", FrameLayout.channel),
+)
 
 
 def layout_from_args(args) -> FrameLayout:
+    """The :class:`FrameLayout` of parsed :data:`STREAM_OPTIONS` (any object with those attributes)."""
     return FrameLayout(tooth_id=args.tooth_id, status_id=args.status_id,
                        extended=args.extended_id, fd=args.fd, channel=args.wheel)
 
@@ -53,6 +72,17 @@ class CanToothSource(Source):
     """
 
     name = "can"
+    description = "tooth times streamed on a CAN bus, read live with python-can (docs/can-frame-layout.md)"
+    options = (
+        Option("--interface", str, "python-can interface: socketcan, pcan, vector, kvaser, virtual ..."),
+        Option("--channel", str, "python-can channel, e.g. can0, PCAN_USBBUS1, 0"),
+        Option("--bitrate", int, "CAN bit rate, bit/s (where the interface sets it)"),
+        Option("--data-bitrate", int, "CAN FD data-phase bit rate, bit/s"),
+        Option("--duration", float, "stop after this much recorded time, s (default: until idle)"),
+        Option("--idle-timeout", float, "stop when no frame arrived for this long, s (default 2)", 2.0),
+        *STREAM_OPTIONS,
+    )
+    metadata_sections = ("can", "sensors")
 
     def __init__(self, interface: str, channel: str, *, layout: FrameLayout | None = None,
                  bitrate: int | None = None, data_bitrate: int | None = None,
@@ -95,13 +125,19 @@ class CanToothSource(Source):
                 "--help` lists the interfaces python-can knows)") from exc
 
     @classmethod
-    def from_args(cls, args) -> CanToothSource:
-        if not args.interface or args.channel is None:
+    def from_options(cls, *, interface=None, channel=None, bitrate=None, data_bitrate=None, duration=None,
+                     idle_timeout=2.0, tooth_id=FrameLayout.tooth_id, status_id=FrameLayout.status_id,
+                     extended_id=False, fd=False, timer_hz=None, wheel=FrameLayout.channel) -> CanToothSource:
+        """The source from its :attr:`options` (``--interface`` and ``--channel`` are required)."""
+        if not interface or channel is None:
             raise SourceError("--source can needs --interface NAME and --channel CH")
-        return cls(args.interface, args.channel, layout=layout_from_args(args),
-                   bitrate=args.bitrate, data_bitrate=args.data_bitrate,
-                   timer_hz=args.timer_hz, duration_s=args.duration,
-                   idle_timeout_s=args.idle_timeout)
+        layout = FrameLayout(tooth_id=tooth_id, status_id=status_id, extended=extended_id, fd=fd, channel=wheel)
+        return cls(interface, channel, layout=layout, bitrate=bitrate, data_bitrate=data_bitrate,
+                   timer_hz=timer_hz, duration_s=duration, idle_timeout_s=idle_timeout)
+
+    @classmethod
+    def recording_stem(cls, *, channel=None, **options) -> str:
+        return f"{cls.name}_{channel or 'run'}"
 
     def metadata(self) -> dict:
         return {

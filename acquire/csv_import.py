@@ -8,21 +8,25 @@ extracted as for TDMS (:mod:`crankpress.acquire.sampled_edges`).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, build_blocks, load_map
-from .sources import Source, SourceError
+from .import_map import ImportMap, MappedFileSource, build_blocks, load_map
+from .sources import SourceError
 
 __all__ = ["CsvSource"]
 
 
-class CsvSource(Source):
+class CsvSource(MappedFileSource):
     """A CSV file of sampled signals as a source."""
 
     name = "csv"
+    suffixes = (".csv",)
+    description = "CSV of sampled pulse or tooth signals, columns mapped by --map"
+    metadata_sections = ("csv",)
 
     def __init__(self, path, mapping, *, block_s: float = 0.1):
         self.path = Path(path)
@@ -31,9 +35,13 @@ class CsvSource(Source):
         self.map = mapping if isinstance(mapping, ImportMap) else load_map(mapping)
         self.block_s = block_s
         delim = self.map.csv.get("delimiter", ",")
+        if self.path.stat().st_size == 0:
+            raise SourceError(f"{self.path}: the CSV file is empty")
         try:
-            self._data = np.genfromtxt(self.path, delimiter=delim, names=True, dtype=np.float64)
-        except ValueError as exc:
+            with warnings.catch_warnings():  # numpy warns of a file without rows; reported below
+                warnings.simplefilter("ignore", UserWarning)
+                self._data = np.genfromtxt(self.path, delimiter=delim, names=True, dtype=np.float64)
+        except (ValueError, IndexError) as exc:  # IndexError: numpy on a file of blank lines
             raise SourceError(f"{self.path}: cannot be read as CSV: {exc}") from exc
         if self._data.size == 0 or self._data.dtype.names is None:
             raise SourceError(f"{self.path}: the CSV file holds no data rows")

@@ -36,19 +36,20 @@ from __future__ import annotations
 import re
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from .sampled_edges import counter_block, extract_edges, find_gaps, tooth_block
-from .sources import SourceError
+from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "load_map", "build_blocks", "ANALOG_ROLES"]
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "ANALOG_ROLES"]
 
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
@@ -81,6 +82,24 @@ class ImportMap:
             yield f"sampled.{name}", t
 
 
+class MappedFileSource(Source):
+    """Base of the file sources read through a mapping file (TDMS, CSV): their shared options."""
+
+    options = (
+        Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
+               dest="mapping"),
+        Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
+    )
+
+    @classmethod
+    def from_options(cls, path, *, mapping=None, block_s=0.1) -> MappedFileSource:
+        """The source of ``path``; ``mapping`` (``--map``) is required."""
+        if mapping is None:
+            raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
+                              "(docs/importing.md)")
+        return cls(path, mapping, block_s=block_s)
+
+
 def _check_keys(where, table, allowed):
     if not isinstance(table, dict):
         raise SourceError(f"mapping: [{where}] must be a table")
@@ -94,7 +113,7 @@ def load_map(path) -> ImportMap:
     """Read and validate a mapping TOML file (errors name the offending table/key)."""
     try:
         text = open(path, encoding="utf-8").read()
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"mapping {path}: {exc}") from exc
     try:
         data = tomllib.loads(text)

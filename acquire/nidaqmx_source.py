@@ -15,11 +15,12 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
-from .sources import Source, SourceError
+from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -66,9 +67,19 @@ class DaqmxConfig:
 
     @classmethod
     def from_toml(cls, path) -> DaqmxConfig:
-        """Read ``[trigger]``, ``[[counter]]`` and ``[analog]`` (+ ``[[analog.channel]]``)."""
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        """Read ``[trigger]``, ``[[counter]]`` and ``[analog]`` (+ ``[[analog.channel]]``).
+
+        A missing, unreadable, non-TOML, empty or invalid file is a :class:`SourceError`
+        naming it.
+        """
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except (OSError, ValueError) as exc:  # TOMLDecodeError and UnicodeDecodeError are ValueErrors
+            raise SourceError(f"{path}: cannot read the NI-DAQmx configuration: {exc}") from exc
+        if not data.get("counter") and not data.get("analog"):
+            raise SourceError(f"{path}: the NI-DAQmx configuration has no [[counter]] or [analog] table "
+                              "(docs/importing.md)")
         try:
             counters = tuple(CounterTaskConfig(**c) for c in data.get("counter", []))
             a = dict(data.get("analog", {}))
@@ -79,7 +90,7 @@ class DaqmxConfig:
             trig = data.get("trigger", {})
             return cls(counters, analog, trig.get("terminal", "/Dev1/PFI8"),
                        trig.get("edge", "rising"), **data.get("read", {}))
-        except (TypeError, KeyError) as exc:
+        except (TypeError, KeyError, ValueError, AttributeError) as exc:
             raise SourceError(f"{path}: invalid NI-DAQmx configuration: {exc}") from exc
 
     def validate(self) -> None:
@@ -202,6 +213,12 @@ class NidaqmxSource(Source):
     """Live NI-DAQmx acquisition (needs the ``nidaqmx`` package and the NI driver)."""
 
     name = "nidaqmx"
+    description = "NI-DAQmx counters and ADC, armed on the TDC trigger (needs the nidaqmx extra and the NI driver)"
+    options = (
+        Option("--daq-config", Path, "NI-DAQmx task configuration (TOML, docs/importing.md)"),
+        Option("--duration", float, "stop after this much recorded time, s (default: until Ctrl-C)"),
+    )
+    metadata_sections = ("nidaqmx",)
 
     def __init__(self, config: DaqmxConfig, *, duration_s: float | None = None):
         config.validate()
@@ -220,10 +237,16 @@ class NidaqmxSource(Source):
                               "from ni.com on a machine with the NI hardware") from exc
 
     @classmethod
-    def from_args(cls, args) -> NidaqmxSource:
-        if not getattr(args, "daq_config", None):
+    def from_options(cls, *, daq_config=None, duration=None) -> NidaqmxSource:
+        """The source from its :attr:`options` (``--daq-config`` is required)."""
+        if not daq_config:
             raise SourceError("--source nidaqmx needs --daq-config FILE.toml (docs/importing.md)")
-        return cls(DaqmxConfig.from_toml(args.daq_config), duration_s=args.duration)
+        config = DaqmxConfig.from_toml(daq_config)
+        try:
+            config.validate()
+        except SourceError as exc:
+            raise SourceError(f"{daq_config}: {exc}") from None
+        return cls(config, duration_s=duration)
 
     def metadata(self) -> dict:
         c = self.config

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, build_blocks, load_map
-from .sources import Source, SourceError
+from .import_map import ImportMap, MappedFileSource, build_blocks, load_map
+from .sources import SourceError
 
 __all__ = ["TdmsSource"]
 
@@ -29,7 +29,7 @@ def _jsonable(value):
     return str(value)
 
 
-class TdmsSource(Source):
+class TdmsSource(MappedFileSource):
     """A TDMS file as a source of raw blocks.
 
     Parameters
@@ -43,6 +43,9 @@ class TdmsSource(Source):
     """
 
     name = "tdms"
+    suffixes = (".tdms",)
+    description = "LabVIEW / NI TDMS file, channels mapped to roles by --map (needs the tdms extra)"
+    metadata_sections = ("tdms", "sensors")
 
     def __init__(self, path, mapping, *, block_s: float = 0.1):
         try:

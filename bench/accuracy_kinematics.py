@@ -13,23 +13,14 @@ import scipy.signal
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
-from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.kinematics import kinematics_flush, kinematics_init, kinematics_step
 from crankpress.process.order_filter import order_filter_sos
-from crankpress.process.revolutions import RevolutionState, revolutions_step
-from crankpress.recording.blocks import CounterBlock, TruthKinematics
+from crankpress.process.pipeline import PipelineConfig, run
+from crankpress.recording.blocks import CounterBlock, Kinematics, TruthKinematics
 
 
-def grids_of(blocks, cal):
-    es, rs, ks = EdgeState(), RevolutionState(), kinematics_init(cal)
-    out = []
-    for b in blocks:
-        if isinstance(b, CounterBlock):
-            es, e = edges_step(es, b)
-            rs, r = revolutions_step(rs, e)
-            ks, g = kinematics_step(ks, r)
-            out += g
-    return out + kinematics_flush(ks)[1]
+def grids_of(blocks, cal) -> list:
+    """The chain's Kinematics blocks without pressure (trigger frame: offset 0)."""
+    return [d for d in run(blocks, PipelineConfig(calibration=cal, with_pressure=False)) if isinstance(d, Kinematics)]
 
 
 def main() -> None:
@@ -53,7 +44,7 @@ def main() -> None:
     print("|---|---|---|---|")
     for name, c in (("calibrated (coast-down)", cal), ("nominal 1 deg (uncalibrated)", None)):
         g = grids_of(blocks, c)
-        theta = np.concatenate([x.theta_deg for x in g])
+        theta = np.concatenate([(x.first_index + np.arange(len(x))) * x.step_deg for x in g])
         alpha = np.concatenate([x.alpha_rad_s2 for x in g])
         omega = np.concatenate([x.omega_rad_s for x in g])
         idx = np.round(theta + bed.metadata()["trigger_angle_deg"] - th0).astype(int)

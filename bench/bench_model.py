@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from crankpress.model import _kernels as K
+from crankpress.model import kernels as K
 from crankpress.model.narx import NarxConfig, init_weights, initial_state, predict_scaled
 
 
@@ -69,11 +69,11 @@ def main():
     def args():
         return np.zeros_like(WT), np.zeros_like(Vn), np.zeros(K.N_STATS)
 
-    K._ragd_presentation(WT, Vn, us[:100], ds[:100], x, DV, DW, pos, hyp, False, *args())
+    K.ragd_presentation(WT, Vn, us[:100], ds[:100], x, DV, DW, pos, hyp, False, *args())
     best = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        K._ragd_presentation(WT, Vn, us, ds, x, DV, DW, pos, hyp, False, *args())
+        K.ragd_presentation(WT, Vn, us, ds, x, DV, DW, pos, hyp, False, *args())
         best = min(best, time.perf_counter() - t0)
     train_numba_us = best / T * 1e6
 
@@ -123,28 +123,31 @@ def main():
 
 def accuracy(cycles: int = 400, seed: int = 0, n_epochs: int = 500):
     """Acceptance case: RAGD vs baselines on unseen cycles (synthesised acceleration)."""
-    from crankpress.model.baselines import AverageCycle, PhysicalInverse, train_teacher_forced
-    from crankpress.model.evaluate import cycle_metrics, format_table, summarise
-    from crankpress.model.narx import predict_closed_loop
-    from crankpress.model.ragd import RagdConfig, train_ragd
-    from crankpress.model.synth import sim_dataset
+    import sys
+    from pathlib import Path
+
+    from crankpress.model.baselines import AverageCycle, PhysicalInverse, TeacherForced
+    from crankpress.model.evaluate import cycle_errors, format_table, summarise
+    from crankpress.model.ragd import RagdConfig, RagdEstimator
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from synth_helpers import sim_dataset
 
     ds = sim_dataset(1000.0, 10.0, cycles=cycles, seed=seed)
     u, d, th0 = ds["alpha_synth_rad_s2"][..., None], ds["d_bar"], ds["theta0_deg"]
     tr, va, te = slice(0, 10), slice(200, 240), slice(250, d.shape[0])
     cfg = RagdConfig(n_epochs=n_epochs, theta0_deg=th0)
-    t0 = time.perf_counter()
-    ragd = train_ragd(u[tr], d[tr], u[va], d[va], cfg)
-    t_ragd = time.perf_counter() - t0
-    tf = train_teacher_forced(u[tr], d[tr], u[va], d[va], cfg)
-    preds = {
-        f"RAGD (epoch {ragd.best_epoch})": predict_closed_loop(ragd.model, u[te]),
-        f"teacher forced (epoch {tf.best_epoch})": predict_closed_loop(tf.model, u[te]),
-        "physical inverse": PhysicalInverse(theta0_deg=th0).fit(u[tr], d[tr]).predict(u[te]),
-        "average cycle": AverageCycle().fit(u[tr], d[tr]).predict(u[te]),
-    }
-    sums = {k: summarise(cycle_metrics(p, d[te], th0)) for k, p in preds.items()}
-    print(f"RAGD: {n_epochs} epochs in {t_ragd:.1f} s; test cycles {d[te].shape[0]}, "
+    estimators = {"RAGD": RagdEstimator(config=cfg), "teacher forced": TeacherForced(config=cfg),
+                  "physical inverse": PhysicalInverse(theta0_deg=th0), "average cycle": AverageCycle()}
+    t_fit = {}
+    for name, est in estimators.items():
+        t0 = time.perf_counter()
+        est.fit(u[tr], d[tr], u[va], d[va])
+        t_fit[name] = time.perf_counter() - t0
+    label = {name: f"{name} (epoch {est.result.best_epoch})" if isinstance(est, RagdEstimator) else name
+             for name, est in estimators.items()}
+    sums = {label[k]: summarise(cycle_errors(est.predict(u[te]), d[te], th0)) for k, est in estimators.items()}
+    print(f"RAGD: {n_epochs} epochs in {t_fit['RAGD']:.1f} s; test cycles {d[te].shape[0]}, "
           f"COV of Pmax {next(iter(sums.values()))['pmax_cov_pct']:.2f} %")
     print(format_table(sums, "markdown"))
 

@@ -7,7 +7,7 @@ Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 k
     ``/raw/encoder/rev``, ``/raw/encoder/deg``);
 (b) the whole processing from the file, as ``crankpress process`` does it: the same
     reading, coalesced into runs of ``COALESCE_S`` seconds and fed into
-    :func:`crankpress.process.pipeline.process_blocks_live`.
+    :func:`crankpress.process.pipeline.run`.
 
 (a) and (b) run alternately, so that each (b) has an (a) measured next to it on this noisy
 machine. Prints the real-time factor of (b), the ratio (b)/(a) (the median of the
@@ -51,7 +51,7 @@ def read_and_process(path, cfg) -> int:
     """What `crankpress process` does with a file: read, coalesce into runs of COALESCE_S seconds, process."""
     blocks = coalesce((b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS)), COALESCE_S)
     n = 0
-    for _ in P.process_blocks_live(blocks, cfg):
+    for _ in P.run(blocks, cfg):
         n += 1
     return n
 
@@ -96,7 +96,7 @@ def stage_split(blocks, cfg) -> tuple[float, dict]:
         for name, f in originals.items():
             setattr(P, name, wrap(name, f))
         t0 = time.perf_counter()
-        list(P.process_blocks_live(blocks, cfg))
+        list(P.run(blocks, cfg))
         total = time.perf_counter() - t0
     finally:
         for name, f in originals.items():
@@ -130,8 +130,8 @@ def main() -> None:
         blocks = [b for _topic, _t, b in rec.iter_messages(RAW_TOPICS)]
         adc = [b for b in blocks if hasattr(b, "sample_rate_hz")]
         duration = sum(len(b) for b in adc) / adc[0].sample_rate_hz
-        t_mem = median_time(lambda: list(P.process_blocks_live(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
-        t_live = median_time(lambda: list(P.process_blocks_live(blocks, cfg)), args.repeat)
+        t_mem = median_time(lambda: list(P.run(coalesce(blocks, COALESCE_S), cfg)), args.repeat)
+        t_live = median_time(lambda: list(P.run(blocks, cfg)), args.repeat)
         _, split = stage_split(list(coalesce(blocks, COALESCE_S)), cfg)
 
     print(f"recording: {args.cycles} cycles, {duration:.2f} s of data, {len(blocks)} raw blocks, {size_mb:.1f} MB")

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model.evaluate import cycle_metrics, summarise
+from .model.evaluate import cycle_errors, summarise
 from .model.workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
@@ -256,8 +256,8 @@ def _physical_on_alpha(cs_train, split, cs_test, index):
     phys = PhysicalInverse(input_index=0, theta0_deg=theta0, step_deg=cs_train.step_deg)
     phys.fit(cs_train.alpha_rad_s2[split.train][..., None], cs_train.merged_bar[split.train])
     p = phys.predict(cs_test.alpha_rad_s2[..., None])[index]
-    return summarise(cycle_metrics(p, cs_test.merged_bar[index], theta0_deg=cycle_theta0_deg(cs_test),
-                                   step_deg=cs_test.step_deg))
+    return summarise(cycle_errors(p, cs_test.merged_bar[index], theta0_deg=cycle_theta0_deg(cs_test),
+                                  step_deg=cs_test.step_deg))
 
 
 def _stability(curves: dict, bundle) -> dict:
@@ -265,11 +265,12 @@ def _stability(curves: dict, bundle) -> dict:
     c = curves["RAGD"]
     tr = np.asarray(c["train_rmse_bar"], dtype=float)
     jac = np.asarray(c["max_jacobian_norm"], dtype=float)
-    w_ok = bool(np.all(np.isfinite(bundle.ragd.W)) and np.all(np.isfinite(bundle.ragd.V)))
+    W, V = bundle.model.W, bundle.model.V
+    w_ok = bool(np.all(np.isfinite(W)) and np.all(np.isfinite(V)))
     return {"epochs_run": int(np.isfinite(tr).sum()), "all_finite": bool(np.all(np.isfinite(tr)) and w_ok),
             "max_train_rmse_bar": float(np.nanmax(tr)), "last_train_rmse_bar": float(tr[-1]),
             "max_jacobian_norm": float(np.nanmax(jac)),
-            "max_abs_weight": float(max(np.abs(bundle.ragd.W).max(), np.abs(bundle.ragd.V).max()))}
+            "max_abs_weight": float(max(np.abs(W).max(), np.abs(V).max()))}
 
 
 def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
@@ -318,6 +319,7 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         scaling = None
     narx, ragd = _configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
     bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling)
+    phys = bundle.estimators.get("physical inverse")
     t_train = time.perf_counter() - t0
     results = []
     for rpm, nm in job.tests:
@@ -344,9 +346,9 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
             "best_epoch": int(bundle.curves["ragd_best_epoch"]),
             "tf_best_epoch": int(bundle.curves.get("teacher_forced_best_epoch", 0)),
             "stability": _stability(bundle.curves, bundle),
-            "physical_inverse": None if bundle.physical is None else
-            {"inertia_kg_m2": bundle.physical.inertia_kg_m2, "eps_fraction": bundle.physical.eps_fraction},
-            "scaling": bundle.ragd.scaling.to_dict(),
+            "physical_inverse": None if phys is None else
+            {"inertia_kg_m2": phys.inertia_kg_m2, "eps_fraction": phys.eps_fraction},
+            "scaling": bundle.model.scaling.to_dict(),
             "train_s": t_train, "total_s": time.perf_counter() - t0, "results": results}
 
 

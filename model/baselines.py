@@ -1,11 +1,13 @@
 """Baselines to put beside RAGD: teacher forcing, the physical inverse, the average cycle.
 
-Every baseline is fitted on the training cycles and predicts merged pressure (bar) of
-shape ``(n_cycles, samples_per_cycle)`` from inputs of shape
-``(n_cycles, samples_per_cycle, n_inputs)``, like ``predict_closed_loop``.
+Every baseline is an estimator (:class:`crankpress.model.estimator.Estimator`): fitted on
+the training cycles, it predicts merged pressure (bar) of shape
+``(n_cycles, samples_per_cycle)`` from inputs of shape
+``(n_cycles, samples_per_cycle, n_inputs)``, whole cycles or streamed block by block, and
+stores itself as plain data.
 
-(a) :func:`train_teacher_forced` - the same NARX network trained series-parallel (the
-    measured target is fed back during training), then run closed loop.
+(a) :class:`TeacherForced` (:func:`train_teacher_forced`) - the same NARX network trained
+    series-parallel (the measured target is fed back during training), then run closed loop.
 (b) :class:`PhysicalInverse` - the slider-crank torque equation (docs/method.md section 5)
     solved for the firing cylinder's pressure, Tikhonov-regularised near TDC.
 (c) :class:`AverageCycle` - the training set's average cycle, repeated.
@@ -13,16 +15,29 @@ shape ``(n_cycles, samples_per_cycle)`` from inputs of shape
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from crankpress.conventions import CYCLE_DEG, PA_PER_BAR
+from crankpress.conventions import CYCLE_DEG, CYCLE_START_DEG, PA_PER_BAR
 from crankpress.engine import EngineGeometry
+from crankpress.model.estimator import CyclePosition
 from crankpress.model.evaluate import MSE_WINDOW_DEG
-from crankpress.model.ragd import RagdConfig, TrainResult, train_narx
+from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_narx
 
-__all__ = ["train_teacher_forced", "PhysicalInverse", "AverageCycle"]
+__all__ = ["TeacherForced", "train_teacher_forced", "PhysicalInverse", "AverageCycle"]
+
+
+class TeacherForced(RagdEstimator):
+    """The NARX network trained series-parallel (:func:`train_teacher_forced`), used closed loop.
+
+    Everything else as :class:`crankpress.model.ragd.RagdEstimator` (same parameters,
+    trainer, rates, epochs and closed-loop epoch selection).
+    """
+
+    kind: ClassVar[str] = "teacher_forced"
+    teacher_forced: ClassVar[bool] = True
 
 
 def train_teacher_forced(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
@@ -41,10 +56,12 @@ def train_teacher_forced(u_train, d_train, u_val, d_val, config: RagdConfig | No
 class AverageCycle:
     """The training set's average cycle, repeated for every predicted cycle."""
 
+    kind: ClassVar[str] = "average_cycle"
+
     mean_cycle_bar: np.ndarray | None = None
 
-    def fit(self, u_train, d_train) -> AverageCycle:
-        """Average of ``d_train`` (n_cycles, spc) over cycles; ``u_train`` is ignored."""
+    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> AverageCycle:
+        """Average of ``d_train`` (n_cycles, spc) over cycles; the inputs are ignored."""
         self.mean_cycle_bar = np.asarray(d_train, dtype=np.float64).mean(axis=0)
         return self
 
@@ -52,6 +69,24 @@ class AverageCycle:
         """``mean_cycle_bar`` tiled to ``u.shape[:2]``."""
         n_cycles = np.shape(u)[0]
         return np.tile(self.mean_cycle_bar, (n_cycles, 1))
+
+    def initial_state(self) -> CyclePosition:
+        """At the start of a cycle."""
+        return CyclePosition()
+
+    def predict_stream(self, state: CyclePosition, u_block) -> tuple[CyclePosition, np.ndarray]:
+        """The average cycle's samples at the positions of this block."""
+        state, idx = state.advance(np.shape(u_block)[0], self.mean_cycle_bar.shape[0])
+        return state, self.mean_cycle_bar[idx]
+
+    def to_dict(self) -> dict:
+        """``{"mean_cycle_bar": ndarray (spc,)}``."""
+        return {"mean_cycle_bar": np.asarray(self.mean_cycle_bar, dtype=np.float64)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> AverageCycle:
+        """Inverse of :meth:`to_dict`."""
+        return cls(np.asarray(data["mean_cycle_bar"], dtype=np.float64))
 
 
 @dataclass
@@ -77,9 +112,11 @@ class PhysicalInverse:
         Candidate regularisation levels.
     """
 
+    kind: ClassVar[str] = "physical_inverse"
+
     geometry: EngineGeometry | None = None
     input_index: int = 0
-    theta0_deg: float = -120.0
+    theta0_deg: float = CYCLE_START_DEG
     step_deg: float = 1.0
     eps_fractions: tuple = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
     inertia_kg_m2: float = np.nan
@@ -98,12 +135,16 @@ class PhysicalInverse:
         loc = local[np.arange(spc), owner]
         return geo.piston_area_m2 * geo.dx_dtheta_m_per_rad(loc), loc
 
-    def _alpha(self, u):
+    def _alpha(self, u, ndim: int = 3):
+        """The acceleration column of ``u`` (``ndim``: dimensions of ``u`` with the input axis)."""
         a = np.asarray(u, dtype=np.float64)
-        return a[..., self.input_index] if a.ndim == 3 else a
+        return a[..., self.input_index] if a.ndim == ndim else a
 
-    def fit(self, u_train, d_train) -> PhysicalInverse:
-        """Fit ``I_c``, ``p_0``, ``eps`` and the clipping range on training cycles."""
+    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> PhysicalInverse:
+        """Fit ``I_c``, ``p_0``, ``eps`` and the clipping range on training cycles.
+
+        The validation cycles are not used (``eps`` is chosen on the training cycles).
+        """
         alpha = self._alpha(u_train)
         d = np.asarray(d_train, dtype=np.float64)
         s, loc = self._lever_m3(d.shape[1])
@@ -124,10 +165,36 @@ class PhysicalInverse:
         self.eps_fraction = best[1]
         return self
 
+    def _pressure_bar(self, alpha, s, s_max):
+        """The regularised inverse at levers ``s`` (``s_max``: ``max |s|`` over the cycle)."""
+        eps = self.eps_fraction * s_max
+        p = self.p0_bar + (self.inertia_kg_m2 * alpha / PA_PER_BAR) * s / (s**2 + eps**2)
+        return np.clip(p, self.p_lo_bar, self.p_hi_bar)
+
     def predict(self, u) -> np.ndarray:
         """Pressure (bar), shape ``(n_cycles, spc)``."""
         alpha = self._alpha(u)
         s, _ = self._lever_m3(alpha.shape[1])
-        eps = self.eps_fraction * np.abs(s).max()
-        p = self.p0_bar + (self.inertia_kg_m2 * alpha / PA_PER_BAR) * s / (s**2 + eps**2)
-        return np.clip(p, self.p_lo_bar, self.p_hi_bar)
+        return self._pressure_bar(alpha, s, np.abs(s).max())
+
+    def initial_state(self) -> CyclePosition:
+        """At the start of a cycle (``theta0_deg``)."""
+        return CyclePosition()
+
+    def predict_stream(self, state: CyclePosition, u_block) -> tuple[CyclePosition, np.ndarray]:
+        """The inverse sample by sample; the cycle has ``720 / step_deg`` samples."""
+        alpha = self._alpha(u_block, ndim=2)
+        s, _ = self._lever_m3(int(round(CYCLE_DEG / self.step_deg)))
+        state, idx = state.advance(alpha.shape[0], s.shape[0])
+        return state, self._pressure_bar(alpha, s[idx], np.abs(s).max())
+
+    def to_dict(self) -> dict:
+        """Settings and fitted constants (the geometry is not stored: the default engine)."""
+        doc = {k: v for k, v in asdict(self).items() if k != "geometry"}
+        doc["eps_fractions"] = [float(v) for v in doc["eps_fractions"]]
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in doc.items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PhysicalInverse:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**{**data, "eps_fractions": tuple(data["eps_fractions"])})

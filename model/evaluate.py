@@ -8,10 +8,10 @@ the maximum) and the pressure MSE over -30..+60 deg around firing TDC (bar^2).
 Example
 -------
 >>> import numpy as np
->>> from crankpress.model.evaluate import cycle_metrics, summarise
+>>> from crankpress.model.evaluate import cycle_errors, summarise
 >>> th = np.arange(-120, 600)
 >>> p = 1 + 10 * np.exp(-0.5 * ((th[None, :] % 240 + 120) % 240 - 120 - 15) ** 2 / 200)
->>> round(summarise(cycle_metrics(p * 1.02, p))["pmax_err_pct"]["mean"], 6)
+>>> round(summarise(cycle_errors(p * 1.02, p))["pmax_err_pct"]["mean"], 6)
 2.0
 """
 
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crankpress.conventions import FIRING_TDC_DEG
+from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 
-__all__ = ["CycleMetrics", "split_cylinders", "peak_refined", "cycle_metrics", "summarise",
+__all__ = ["CycleErrors", "split_cylinders", "peak_refined", "cycle_errors", "summarise",
            "format_table"]
 
 #: Window of the pressure MSE, deg relative to firing TDC (inclusive).
@@ -31,8 +31,14 @@ MSE_WINDOW_DEG = (-30.0, 60.0)
 
 
 @dataclass(frozen=True, eq=False)
-class CycleMetrics:
-    """Per cycle (rows) and cylinder (columns) figures, arrays of shape (n_cycles, n_cyl)."""
+class CycleErrors:
+    """Reconstruction errors per cycle (rows) and cylinder (columns), arrays (n_cycles, n_cyl).
+
+    The measured and reconstructed Pmax and angle of Pmax beside each other, and the
+    pressure MSE around firing TDC: what :func:`summarise` turns into the accuracy figures.
+    (Not :class:`crankpress.recording.blocks.CycleMetrics`, the combustion metrics of one
+    measured cycle.)
+    """
 
     pmax_meas_bar: np.ndarray
     pmax_pred_bar: np.ndarray
@@ -51,7 +57,7 @@ class CycleMetrics:
         return self.theta_pred_deg - self.theta_meas_deg
 
 
-def split_cylinders(p_bar, theta0_deg: float = -120.0, step_deg: float = 1.0,
+def split_cylinders(p_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
                     firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0):
     """Cut a merged trace into per-cylinder windows around each firing TDC.
 
@@ -121,9 +127,9 @@ def peak_refined(windows, local_deg):
     return pmax, local_deg[k] + delta * step
 
 
-def cycle_metrics(p_pred_bar, p_meas_bar, theta0_deg: float = -120.0, step_deg: float = 1.0,
-                  firing_tdc_deg=FIRING_TDC_DEG) -> CycleMetrics:
-    """Per cycle and cylinder figures of a reconstruction.
+def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                 firing_tdc_deg=FIRING_TDC_DEG) -> CycleErrors:
+    """Errors of a reconstruction per cycle and cylinder (Pmax, angle of Pmax, MSE).
 
     Parameters
     ----------
@@ -138,7 +144,7 @@ def cycle_metrics(p_pred_bar, p_meas_bar, theta0_deg: float = -120.0, step_deg: 
     pm, tm = peak_refined(wm, local)
     sel = (local >= MSE_WINDOW_DEG[0]) & (local <= MSE_WINDOW_DEG[1])
     mse = np.mean((wp[..., sel] - wm[..., sel]) ** 2, axis=-1)
-    return CycleMetrics(pm, pp, tm, tp, mse)
+    return CycleErrors(pm, pp, tm, tp, mse)
 
 
 def _stats(a) -> dict:
@@ -150,7 +156,7 @@ def _stats(a) -> dict:
             "two_sigma": float(2.0 * a.std())}
 
 
-def summarise(metrics: CycleMetrics) -> dict:
+def summarise(errors: CycleErrors) -> dict:
     """Mean (bias), mean of absolute values and 2 sigma of each figure; Pmax correlation.
 
     Returns
@@ -160,7 +166,7 @@ def summarise(metrics: CycleMetrics) -> dict:
         "pmax_corr": float, "pmax_cov_pct": float, "n_events": int}``; ``pmax_cov_pct`` is
         the cycle-to-cycle COV of the *measured* Pmax (per cylinder, averaged).
     """
-    pm, pp = metrics.pmax_meas_bar, metrics.pmax_pred_bar
+    pm, pp = errors.pmax_meas_bar, errors.pmax_pred_bar
     ok = np.isfinite(pm) & np.isfinite(pp)
     if ok.sum() > 2 and np.std(pp[ok]) > 1e-9 * np.abs(pp[ok]).mean():
         # correlation over cycles, per cylinder, then averaged
@@ -172,9 +178,9 @@ def summarise(metrics: CycleMetrics) -> dict:
         corr = float("nan")
     cov = float(np.nanmean(np.nanstd(pm, axis=0) / np.nanmean(pm, axis=0))) * 100.0
     return {
-        "pmax_err_pct": _stats(metrics.pmax_err_pct),
-        "theta_err_deg": _stats(metrics.theta_err_deg),
-        "mse_bar2": _stats(metrics.mse_bar2),
+        "pmax_err_pct": _stats(errors.pmax_err_pct),
+        "theta_err_deg": _stats(errors.theta_err_deg),
+        "mse_bar2": _stats(errors.mse_bar2),
         "pmax_corr": corr,
         "pmax_cov_pct": cov,
         "n_events": int(ok.sum()),

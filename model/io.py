@@ -1,9 +1,19 @@
 """Model files as plain data: ``<stem>.json`` + ``<stem>.npz``, never pickle.
 
-The JSON holds the format tag, architecture, scaling, chosen epoch, the trainer's
-``info`` and a free provenance dict, and names the weights file; the ``.npz`` holds
-exactly two float64 arrays ``W`` and ``V``, written and read with
-``allow_pickle=False``.
+A *document* is the plain-data form of an estimator (its ``to_dict()``): JSON types plus
+float64 arrays. On disk the arrays go into ``<stem>.npz`` (written and read with
+``allow_pickle=False``), which the JSON names under ``weights_file``; the rest is the JSON.
+
+A NARX network's document (format ``crankpress.narx/1``) holds the format tag,
+architecture, scaling, chosen epoch, the trainer's ``info`` and a free provenance dict;
+its ``.npz`` holds exactly two float64 arrays ``W`` and ``V``.
+
+A trained *bundle* (RAGD and its baselines) is a few such files with one stem, in the
+layout :data:`BUNDLE_LAYOUT` (unchanged since the first release, so every bundle ever
+written loads): ``STEM.json``/``.npz`` (RAGD), ``STEM.teacher_forced.json``/``.npz``,
+``STEM.baselines.json`` (physical inverse constants, average cycle, inputs and, if the
+bundle has estimators beyond those four, their documents under ``estimators``) and
+``STEM.curves.json`` (per-epoch training curves).
 
 Example
 -------
@@ -26,13 +36,15 @@ True
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 
-__all__ = ["FORMAT", "save_model", "load_model", "ModelFileError"]
+__all__ = ["FORMAT", "save_model", "load_model", "ModelFileError", "model_document", "model_from_document",
+           "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files", "load_bundle_files"]
 
 #: Format tag in every model JSON.
 FORMAT = "crankpress.narx/1"
@@ -63,6 +75,90 @@ def _plain(obj):
     raise TypeError(f"cannot store {type(obj).__name__} in a model file")
 
 
+# ---- documents ---------------------------------------------------------------------
+
+def write_document(path, doc: dict) -> Path:
+    """Write a plain-data document: its top-level arrays into ``<stem>.npz``, the rest as JSON.
+
+    ``format`` (if present) stays the first key, followed by ``weights_file`` (the npz's
+    name) when there are arrays. Returns the JSON file.
+    """
+    json_path, npz_path = _paths(path)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in doc.items() if isinstance(v, np.ndarray)}
+    head = {"format": doc["format"]} if "format" in doc else {}
+    if arrays:
+        head["weights_file"] = npz_path.name
+    body = {k: _plain(v) for k, v in doc.items() if k not in arrays and k not in head}
+    text = json.dumps({**head, **body}, indent=2, allow_nan=True)
+    if arrays:
+        np.savez(npz_path, **arrays, allow_pickle=False)
+    json_path.write_text(text + "\n", encoding="utf-8")
+    return json_path
+
+
+def read_document(path) -> dict:
+    """Inverse of :func:`write_document` (arrays as float64 ndarrays, ``allow_pickle=False``).
+
+    Raises
+    ------
+    ModelFileError
+        The JSON or its npz cannot be read.
+    """
+    json_path, _ = _paths(path)
+    try:
+        doc = json.loads(json_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"cannot read model file {json_path}: {exc}") from exc
+    if "weights_file" in doc:
+        npz_path = json_path.with_name(doc["weights_file"])
+        try:
+            with np.load(npz_path, allow_pickle=False) as z:
+                doc.update({k: np.array(z[k], dtype=np.float64) for k in z.files})
+        except (OSError, ValueError) as exc:
+            raise ModelFileError(f"cannot load model {json_path}: {exc}") from exc
+    return doc
+
+
+def model_document(model: NarxModel) -> dict:
+    """The document of a NARX network (format :data:`FORMAT`, weights as arrays)."""
+    return {
+        "format": FORMAT,
+        "config": model.config.to_dict(),
+        "scaling": model.scaling.to_dict(),
+        "best_epoch": _plain(model.info.get("best_epoch")),
+        "info": _plain(model.info),
+        "W": np.ascontiguousarray(model.W, dtype=np.float64),
+        "V": np.ascontiguousarray(model.V, dtype=np.float64),
+    }
+
+
+def model_from_document(doc: dict, name="model") -> NarxModel:
+    """Inverse of :func:`model_document` (``W``, ``V`` as arrays or lists).
+
+    A ``provenance`` entry of the document is put into the model's ``info``.
+
+    Raises
+    ------
+    ModelFileError
+        Wrong format tag, missing key or wrong array shapes (``name`` is in the message).
+    """
+    if doc.get("format") != FORMAT:
+        raise ModelFileError(f"{name}: format must be {FORMAT!r}, got {doc.get('format')!r}")
+    arrays = {k for k in ("W", "V") if k in doc}
+    extra = {k for k, v in doc.items() if isinstance(v, np.ndarray)} - arrays
+    if arrays != {"W", "V"} or extra:
+        raise ModelFileError(f"{name}: expected arrays W and V, got {sorted(arrays | extra)}")
+    try:
+        W, V = np.array(doc["W"], dtype=np.float64), np.array(doc["V"], dtype=np.float64)
+        info = dict(doc.get("info") or {})
+        if "provenance" in doc:
+            info["provenance"] = doc.get("provenance") or {}
+        return NarxModel(NarxConfig.from_dict(doc["config"]), Scaling.from_dict(doc["scaling"]), W, V, info)
+    except (KeyError, ValueError) as exc:
+        raise ModelFileError(f"cannot load model {name}: {exc}") from exc
+
+
 def save_model(path, model: NarxModel, provenance: dict | None = None) -> Path:
     """Write ``<stem>.json`` and ``<stem>.npz``.
 
@@ -79,22 +175,7 @@ def save_model(path, model: NarxModel, provenance: dict | None = None) -> Path:
     Path
         The JSON file.
     """
-    json_path, npz_path = _paths(path)
-    json_path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {
-        "format": FORMAT,
-        "weights_file": npz_path.name,
-        "config": model.config.to_dict(),
-        "scaling": model.scaling.to_dict(),
-        "best_epoch": _plain(model.info.get("best_epoch")),
-        "info": _plain(model.info),
-        "provenance": _plain(provenance or {}),
-    }
-    text = json.dumps(doc, indent=2, allow_nan=True)
-    np.savez(npz_path, W=np.ascontiguousarray(model.W, dtype=np.float64),
-             V=np.ascontiguousarray(model.V, dtype=np.float64), allow_pickle=False)
-    json_path.write_text(text + "\n", encoding="utf-8")
-    return json_path
+    return write_document(path, {**model_document(model), "provenance": _plain(provenance or {})})
 
 
 def load_model(path) -> NarxModel:
@@ -106,23 +187,132 @@ def load_model(path) -> NarxModel:
         Missing file, wrong format tag, missing key or wrong array shapes.
     """
     json_path, _ = _paths(path)
-    try:
-        doc = json.loads(json_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"cannot read model file {json_path}: {exc}") from exc
-    if doc.get("format") != FORMAT:
-        raise ModelFileError(f"{json_path}: format must be {FORMAT!r}, got {doc.get('format')!r}")
-    npz_path = json_path.with_name(doc["weights_file"])
-    try:
-        with np.load(npz_path, allow_pickle=False) as z:
-            if set(z.files) != {"W", "V"}:
-                raise ModelFileError(f"{npz_path}: expected arrays W and V, got {z.files}")
-            W, V = np.array(z["W"], dtype=np.float64), np.array(z["V"], dtype=np.float64)
-        info = dict(doc.get("info") or {})
-        info["provenance"] = doc.get("provenance") or {}
-        return NarxModel(NarxConfig.from_dict(doc["config"]), Scaling.from_dict(doc["scaling"]),
-                         W, V, info)
-    except (OSError, KeyError, ValueError) as exc:
-        if isinstance(exc, ModelFileError):
-            raise
-        raise ModelFileError(f"cannot load model {json_path}: {exc}") from exc
+    doc = read_document(json_path)
+    doc.setdefault("provenance", {})
+    return model_from_document(doc, str(json_path))
+
+
+# ---- bundles -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Slot:
+    """Where one estimator of a bundle is stored.
+
+    ``kind``: its :attr:`~crankpress.model.estimator.Estimator.kind`; ``suffix``: file
+    ``STEM<suffix>.json``; ``key``: ``None`` if the estimator's document is that file,
+    else its entry in that file; ``field``: store only this entry of the document.
+    """
+
+    kind: str
+    suffix: str
+    key: str | None = None
+    field: str | None = None
+
+
+#: Storage of the estimators of a bundle, by name (the layout of every bundle written so
+#: far). "RAGD" is required, and its document is the bundle's main file ``STEM.json``.
+BUNDLE_LAYOUT = {
+    "RAGD": Slot("ragd", ""),
+    "teacher forced": Slot("teacher_forced", ".teacher_forced"),
+    "physical inverse": Slot("physical_inverse", ".baselines", "physical_inverse"),
+    "average cycle": Slot("average_cycle", ".baselines", "average_cycle_bar", "mean_cycle_bar"),
+}
+#: File of the shared entries; it also holds ``inputs`` and the documents of estimators
+#: that have no slot, under ``estimators`` (name -> ``{"kind": ..., **to_dict()}``).
+BASELINES_SUFFIX = ".baselines"
+CURVES_SUFFIX = ".curves"
+
+
+def _stem(path) -> Path:
+    p = Path(path)
+    return p.with_suffix("") if p.suffix == ".json" else p
+
+
+def _with(stem: Path, suffix: str) -> Path:
+    return stem.with_name(stem.name + suffix)
+
+
+def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: dict) -> Path:
+    """Write a bundle's files (plain JSON + npz, no pickle); returns the main JSON.
+
+    Parameters
+    ----------
+    stem : str or Path
+        ``STEM`` (a ``.json`` suffix is dropped).
+    estimators : dict
+        Name -> estimator (``to_dict()`` and ``kind``); must hold ``"RAGD"``.
+    inputs : sequence of str
+        Input short names (``alpha``, ``omega``, ...).
+    curves : dict
+        Per-epoch training curves (plain data).
+    provenance : dict
+        Written into every estimator file of its own.
+    """
+    stem = _stem(stem)
+    if "RAGD" not in estimators or estimators["RAGD"].kind != BUNDLE_LAYOUT["RAGD"].kind:
+        raise ValueError("a bundle needs its 'RAGD' estimator (the main file)")
+    shared = {"inputs": list(inputs)}
+    shared.update({s.key: None for s in BUNDLE_LAYOUT.values() if s.suffix == BASELINES_SUFFIX})
+    extra = {}
+    main = None
+    for name, est in estimators.items():
+        slot = BUNDLE_LAYOUT.get(name)
+        if slot is None or slot.kind != est.kind:
+            extra[name] = {"kind": est.kind, **_plain(est.to_dict())}
+        elif slot.key is None:
+            path = write_document(_with(stem, slot.suffix), {**est.to_dict(), "provenance": _plain(provenance)})
+            main = path if name == "RAGD" else main
+        else:
+            doc = est.to_dict()
+            shared[slot.key] = _plain(doc[slot.field] if slot.field else doc)
+    if extra:
+        shared["estimators"] = extra
+    _with(stem, BASELINES_SUFFIX + ".json").write_text(json.dumps(shared, indent=1))
+    _with(stem, CURVES_SUFFIX + ".json").write_text(json.dumps(curves))
+    return main
+
+
+def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
+    """Inverse of :func:`save_bundle_files` (``path``: the main JSON or the stem).
+
+    Returns
+    -------
+    estimators : dict
+        Name -> estimator, in :data:`BUNDLE_LAYOUT` order, then the others.
+    inputs : tuple or None
+        ``None`` if the files do not say.
+    curves, provenance : dict
+
+    Raises
+    ------
+    ModelFileError
+        The main file is missing or malformed, or an estimator is of an unknown kind.
+    """
+    from crankpress.model.estimator import estimator_kinds
+
+    stem = _stem(path)
+    kinds = estimator_kinds()
+    base_path = _with(stem, BASELINES_SUFFIX + ".json")
+    shared = json.loads(base_path.read_text()) if base_path.exists() else {}
+    estimators, provenance = {}, {}
+    for name, slot in BUNDLE_LAYOUT.items():
+        if slot.key is None:
+            file = _with(stem, slot.suffix + ".json")
+            if name != "RAGD" and not file.exists():
+                continue
+            doc = read_document(file)
+            if name == "RAGD":
+                provenance = doc.get("provenance") or {}
+            doc.setdefault("provenance", {})
+            estimators[name] = kinds[slot.kind].from_dict(doc)
+        elif shared.get(slot.key):
+            value = shared[slot.key]
+            estimators[name] = kinds[slot.kind].from_dict({slot.field: value} if slot.field else value)
+    for name, doc in (shared.get("estimators") or {}).items():
+        if doc.get("kind") not in kinds:
+            raise ModelFileError(f"{base_path}: estimator {name!r} is of unknown kind {doc.get('kind')!r}")
+        estimators[name] = kinds[doc["kind"]].from_dict({k: v for k, v in doc.items() if k != "kind"})
+    curves_path = _with(stem, CURVES_SUFFIX + ".json")
+    curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
+    inputs = tuple(shared["inputs"]) if shared.get("inputs") else None
+    return estimators, inputs, curves, provenance

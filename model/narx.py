@@ -1,4 +1,4 @@
-"""The NARX network of docs/method.md section 6 and its closed-loop prediction kernel.
+"""The NARX network of docs/method.md section 6 and its closed-loop prediction.
 
 Regressor at step ``t`` for ``n_inputs`` exogenous inputs, input delay ``d`` and
 output delay ``l``::
@@ -13,7 +13,10 @@ inputs and the target (bar) to O(1) ranges.
 
 Prediction is "state in, state out": the state is the regressor vector (the delay
 lines of every input and of the output), so a live stream can be processed block by
-block and gives bit for bit the same output as the whole record.
+block and gives bit for bit the same output as the whole record. The numba kernels
+(forward pass, closed loop) live in :mod:`crankpress.model.kernels`, beside the
+trainers'; the estimator wrapping a trained network is
+:class:`crankpress.model.ragd.RagdEstimator`.
 
 Example
 -------
@@ -28,16 +31,12 @@ Example
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
-from crankpress.model._jit import njit, njit_inline
+from crankpress.model.kernels import CL_CONSTS, closed_loop_kernel, padded_weights
 
 __all__ = [
     "NarxConfig",
@@ -284,331 +283,6 @@ def initial_state(model_or_config) -> NarxState:
     return NarxState(x)
 
 
-# ---- kernels ----------------------------------------------------------------------
-
-@njit_inline
-def _push_inputs(x, u_t, n_inputs, d):
-    """Shift each input's delay line by one and insert ``u(t)``."""
-    for i in range(n_inputs):
-        base = 1 + i * (d + 1)
-        for k in range(d, 0, -1):
-            x[base + k] = x[base + k - 1]
-        x[base] = u_t[i]
-
-
-@njit_inline
-def _push_output(x, y_t, fb, l_out):
-    """Shift the output delay line by one and insert ``y(t)``."""
-    for k in range(l_out - 1, 0, -1):
-        x[fb + k] = x[fb + k - 1]
-    x[fb] = y_t
-
-
-# Vectorisable logistic. ``math.exp`` is a scalar libm call (no SVML here), which keeps
-# LLVM from vectorising the neuron loops; this exp is plain arithmetic: Cody-Waite range
-# reduction ``z = k ln2 + r`` (|r| <= ln2/2), a degree-12 Taylor polynomial in Estrin form
-# (short dependency chain: the closed loop is latency-bound) and ``2^k`` built from its
-# exponent bits. Relative error vs ``np.exp`` < 1e-14 over the clamped range (measured:
-# 6e-16 for |s| < 5, 2e-14 at |s| ~ 700); ``s`` is clamped to +-708 (the logistic is then
-# 0 or 1 to within 1e-307). NaN propagates.
-
-_LOG2E = 1.4426950408889634
-_LN2_HI = 0.6931471803691238       # 0x3fe62e42fee00000: k * _LN2_HI exact for |k| < 2^11
-_LN2_LO = 1.9082149292705877e-10   # ln 2 - _LN2_HI
-_SHIFT = 6755399441055744.0        # 1.5 * 2^52: low mantissa bits of k + _SHIFT hold k
-
-
-@intrinsic
-def _bits_to_f64(typingctx, v):
-    """Reinterpret an int64 as float64 (LLVM bitcast, vectorisable)."""
-    if v != types.int64:
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-
-    return types.float64(types.int64), codegen
-
-
-@intrinsic
-def _f64_to_bits(typingctx, v):
-    """Reinterpret a float64 as int64 (LLVM bitcast, vectorisable)."""
-    if v != types.float64:
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.IntType(64))
-
-    return types.int64(types.float64), codegen
-
-
-@njit_inline
-def _exp_reduced(z):
-    """``exp(z)`` for ``|z| <= 708`` (branch-free, vectorisable)."""
-    kf = np.floor(z * _LOG2E + 0.5)
-    r = (z - kf * _LN2_HI) - kf * _LN2_LO
-    r2 = r * r
-    r4 = r2 * r2
-    q0 = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0))
-    q1 = (1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0 + r * (1.0 / 5040.0))
-    q2 = (1.0 / 40320.0 + r * (1.0 / 362880.0)) + r2 * (1.0 / 3628800.0 + r * (1.0 / 39916800.0))
-    p = (q0 + r4 * q1) + (r4 * r4) * (q2 + r4 * (1.0 / 479001600.0))
-    return p * _bits_to_f64((_f64_to_bits(kf + _SHIFT) + 1023) << 52)
-
-
-@njit_inline
-def _logistic(s):
-    """``1 / (1 + exp(-s))`` (lambda = 1), vectorisable; see :func:`_exp_reduced`."""
-    z = -s
-    z = 708.0 if z > 708.0 else z      # written so that NaN passes through
-    z = -708.0 if z < -708.0 else z
-    return 1.0 / (1.0 + _exp_reduced(z))
-
-
-_U1, _U2, _U3 = np.uint64(1), np.uint64(2), np.uint64(3)
-_U4, _U5, _U6, _U7 = np.uint64(4), np.uint64(5), np.uint64(6), np.uint64(7)
-
-
-@njit_inline
-def _acc8(WT, x, q0, q1, ub, s):
-    """``s[ub:ub+8] += sum_{q0 <= q < q1} WT[q, ub:ub+8] x[q]`` in registers.
-
-    ``ub`` is unsigned so numba emits no negative-index wraparound (which would stop LLVM
-    from treating the eight columns as adjacent).
-    """
-    a0 = s[ub]
-    a1 = s[ub + _U1]
-    a2 = s[ub + _U2]
-    a3 = s[ub + _U3]
-    a4 = s[ub + _U4]
-    a5 = s[ub + _U5]
-    a6 = s[ub + _U6]
-    a7 = s[ub + _U7]
-    for q in range(q0, q1):
-        xq = x[q]
-        a0 += WT[q, ub] * xq
-        a1 += WT[q, ub + _U1] * xq
-        a2 += WT[q, ub + _U2] * xq
-        a3 += WT[q, ub + _U3] * xq
-        a4 += WT[q, ub + _U4] * xq
-        a5 += WT[q, ub + _U5] * xq
-        a6 += WT[q, ub + _U6] * xq
-        a7 += WT[q, ub + _U7] * xq
-    s[ub] = a0
-    s[ub + _U1] = a1
-    s[ub + _U2] = a2
-    s[ub + _U3] = a3
-    s[ub + _U4] = a4
-    s[ub + _U5] = a5
-    s[ub + _U6] = a6
-    s[ub + _U7] = a7
-
-
-@njit_inline
-def _matvec_add(WT, x, q0, q1, s):
-    """``s += WT[q0:q1].T @ x[q0:q1]``: blocks of 8 neurons in registers, then the rest."""
-    m = WT.shape[1]
-    m8 = m - m % 8
-    for jb in range(0, m8, 8):
-        _acc8(WT, x, q0, q1, np.uint64(jb), s)
-    if m8 < m:
-        for q in range(q0, q1):
-            xq = x[q]
-            for j in range(m8, m):
-                s[j] += WT[q, j] * xq
-
-
-@njit_inline
-def _forward(WT, V, x, s, h):
-    """Hidden activations into ``h`` and the output ``y = V . [1, h]``.
-
-    ``WT`` is the transposed hidden weight matrix, shape (n, m), so the inner loops run
-    over the neurons; ``s`` is scratch of shape (m,).
-    """
-    n, m = WT.shape
-    for j in range(m):
-        s[j] = WT[0, j]
-    _matvec_add(WT, x, 1, n, s)
-    for j in range(m):
-        h[j] = _logistic(s[j])
-    y = V[0]
-    for j in range(m):
-        y += V[j + 1] * h[j]
-    return y
-
-
-# ---- closed-loop kernel ------------------------------------------------------------
-#
-# The closed loop is throughput-bound (breaking the y(t-1) dependency does not make it
-# faster), so the kernel is built for few instructions and short independent chains:
-#
-# * one kernel per regressor layout (n_inputs, d, l): with constant tap counts the tap
-#   loops unroll and each pre-activation is one vectorised pass over the neurons with the
-#   accumulator in a register (with run-time counts LLVM accumulates through memory or
-#   vectorises the tap loop as a reduction);
-# * the exogenous part of ``W x`` of the next block is computed between the steps of the
-#   current one (independent work for the out-of-order core);
-# * the logistic runs as two passes, range reduction, then polynomial and divide, with the
-#   output weight folded into the divide (``v / (1 + e)``), so ``y`` is a plain sum;
-# * the constants come in as a tuple argument: as literals, numba's large code model
-#   reloads each one (``movabs`` + broadcast) in every loop iteration.
-#
-# ``exp(-s) = 2^k p(r)`` with ``k = rint(-s / ln 2)``, ``r = -s - k ln 2`` (Cody-Waite) and
-# ``p`` the degree-10 minimax (Remez) polynomial of ``exp`` on [-ln2/2, ln2/2] (relative
-# error 2.1e-16; two terms shorter than the Taylor polynomial of ``_exp_reduced``, which the
-# trainer keeps). ``-r`` is what is computed, so the odd coefficients are stored negated.
-# ``s`` is clamped to +-708 with min/max, which pass NaN through. Logistic relative error
-# (measured): 6e-16 for |s| < 5, 2e-15 for |s| < 40, 2.4e-14 at |s| ~ 700, as
-# :func:`_logistic`. Every sample goes through the same code wherever the block
-# boundaries fall (one call site per pass), so block-by-block streaming is bit-exact.
-
-#: Samples per block of the closed-loop kernel's exogenous pre-pass.
-_CL_BLOCK = 64
-
-#: ``c_0 .. c_10`` of the minimax polynomial ``p(r) = sum_k c_k r^k``.
-_EXP_MINIMAX = (1.0, 1.0000000000000064, 0.49999999999997286, 0.16666666666557742,
-                0.04166666666842604, 0.00833333338466586, 0.0013888888499132617,
-                0.00019841171384145565, 2.4801917693499152e-05, 2.763976828264541e-06,
-                2.748844159545267e-07)
-
-#: Run-time constants of the closed loop: -1/ln2, ln2 (hi, lo), 2^52 shifter, clamp, and
-#: the polynomial in the negated argument.
-_CL_CONSTS = ((-_LOG2E, _LN2_HI, _LN2_LO, _SHIFT, 708.0, -708.0),
-              tuple(c if k % 2 == 0 else -c for k, c in enumerate(_EXP_MINIMAX)))
-
-
-@njit_inline
-def _cl_reduce(s, C):
-    """Range reduction of ``exp(-s)``: ``k`` and ``-r`` (see the section comment)."""
-    s = max(min(s, C[4]), C[5])
-    kf = np.rint(s * C[0])
-    return kf, (s + kf * C[1]) + kf * C[2]
-
-
-@njit_inline
-def _cl_weighted_logistic(kf, rn, v, C, P):
-    """``v / (1 + exp(-s))`` from :func:`_cl_reduce`'s ``k`` and ``-r`` (Estrin form)."""
-    r2 = rn * rn
-    r4 = r2 * r2
-    a = (P[0] + rn * P[1]) + r2 * (P[2] + rn * P[3])
-    b = (P[4] + rn * P[5]) + r2 * (P[6] + rn * P[7])
-    c = (P[8] + rn * P[9]) + r2 * P[10]
-    p = (a + r4 * b) + (r4 * r4) * c
-    return v / (1.0 + p * _bits_to_f64((_f64_to_bits(kf + C[3]) + 1023) << 52))
-
-
-@njit_inline
-def _cl_exogenous_row(WT, H, off, n_inputs, d, e):
-    """``e = WT[:fb].T @ [1, taps]`` for the sample whose ``u(t)`` is ``H[:, off]``."""
-    m = WT.shape[1]
-    for j in range(m):
-        acc = WT[0, j]
-        for c in range(n_inputs):
-            for k in range(d + 1):
-                acc += WT[1 + c * (d + 1) + k, j] * H[c, off - k]
-        e[j] = acc
-
-
-@njit_inline
-def _cl_step(WT, V, e, yd, y1, fb, l_out, s, g, consts):
-    """One closed-loop output from the exogenous row ``e`` and the delay line ``yd``.
-
-    The older feedback taps come first, ``y(t-1) = y1`` enters last (the critical path).
-    ``s``, ``g`` are scratch of shape (m,); between the logistic passes they hold ``-r``
-    and ``k``.
-    """
-    m = WT.shape[1]
-    C, P = consts
-    for j in range(m):
-        acc = e[j]
-        for k in range(1, l_out):
-            acc += WT[fb + k, j] * yd[k]
-        s[j] = acc
-    for j in range(m):
-        kf, rn = _cl_reduce(s[j] + WT[fb, j] * y1, C)
-        s[j] = rn
-        g[j] = kf
-    for j in range(m):
-        g[j] = _cl_weighted_logistic(g[j], s[j], V[j + 1], C, P)
-    y = V[0]
-    for j in range(m):
-        y += g[j]
-    return y
-
-
-@functools.cache
-def _closed_loop_kernel(n_inputs: int, d: int, l_out: int):
-    """The closed-loop kernel compiled for one regressor layout (on-disk cache per layout).
-
-    ``kernel(WT, V, us, x, y_out, consts)`` runs over ``us`` (scaled, (T, n_inputs)) from
-    the delay lines ``x`` (updated in place), with the weights of :func:`_padded_weights`
-    and ``consts = _CL_CONSTS``. The tap counts are closure variables, i.e. constants.
-    """
-    n_inputs, d, l_out = int(n_inputs), int(d), int(l_out)
-    fb = 1 + n_inputs * (d + 1)
-    B = _CL_BLOCK
-    h0 = d + 1                          # H[:, h0 + i] = u(block start + i)
-
-    @njit
-    def kernel(WT, V, us, x, y_out, consts):
-        m = WT.shape[1]
-        T = us.shape[0]
-        H = np.empty((n_inputs, h0 + B))        # d + 1 past inputs, then one block
-        E = np.empty((2, B, m))                 # exogenous rows: block b and block b - 1
-        s = np.empty(m)
-        g = np.empty(m)
-        yd = np.empty(l_out)
-        for k in range(l_out):
-            yd[k] = x[fb + k]
-        for c in range(n_inputs):
-            for k in range(d + 1):
-                H[c, d - k] = x[1 + c * (d + 1) + k]
-        y1 = yd[0]
-        n_blocks = -(-T // B)
-        # pass b: exogenous rows of block b, interleaved with the steps of block b - 1
-        for b in range(n_blocks + 1):
-            n_pre = min(B, T - b * B) if b < n_blocks else 0
-            n_seq = min(B, T - (b - 1) * B) if b > 0 else 0
-            for c in range(n_inputs):
-                for i in range(n_pre):
-                    H[c, h0 + i] = us[b * B + i, c]
-            E_pre = E[b % 2]
-            E_seq = E[(b + 1) % 2]
-            for i in range(max(n_pre, n_seq)):
-                if i < n_seq:
-                    y = _cl_step(WT, V, E_seq[i], yd, y1, fb, l_out, s, g, consts)
-                    y_out[(b - 1) * B + i] = y
-                    for k in range(l_out - 1, 0, -1):
-                        yd[k] = yd[k - 1]
-                    yd[0] = y
-                    y1 = y
-                if i < n_pre:
-                    _cl_exogenous_row(WT, H, h0 + i, n_inputs, d, E_pre[i])
-            for c in range(n_inputs):
-                for k in range(h0):
-                    H[c, k] = H[c, k + n_pre]
-        for k in range(l_out):
-            x[fb + k] = yd[k]
-        for c in range(n_inputs):
-            for k in range(d + 1):
-                x[1 + c * (d + 1) + k] = H[c, d - k]
-
-    return kernel
-
-
-def _padded_weights(W, V):
-    """``W.T`` and ``V`` with zero neurons appended up to a multiple of 8 (exact: a zero
-    neuron has ``h = 1/2`` and output weight 0)."""
-    W = np.asarray(W, dtype=np.float64)
-    m, n = W.shape
-    mp = -(-m // 8) * 8
-    WT = np.zeros((n, mp))
-    WT[:, :m] = W.T
-    Vp = np.zeros(mp + 1)
-    Vp[: m + 1] = V
-    return WT, Vp
-
-
 def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
     """Closed-loop output in scaled units (the trainers' validation path).
 
@@ -632,9 +306,9 @@ def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
     x = (np.array(regressor, dtype=np.float64) if regressor is not None
          else initial_state(config).regressor)
     y = np.empty(us.shape[0])
-    WT, Vp = _padded_weights(W, V)
-    kernel = _closed_loop_kernel(config.n_inputs, config.input_delay, config.output_delay)
-    kernel(WT, Vp, us, x, y, _CL_CONSTS)
+    WT, Vp = padded_weights(W, V)
+    kernel = closed_loop_kernel(config.n_inputs, config.input_delay, config.output_delay)
+    kernel(WT, Vp, us, x, y, CL_CONSTS)
     return y, x
 
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..conventions import FIRING_TDC_DEG
+from ..conventions import CYCLE_DEG, CYCLE_START_DEG, FIRING_TDC_DEG
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
-from .evaluate import cycle_metrics
-from .workflow import cycle_theta0_deg, load_bundle, predictions
+from .evaluate import cycle_errors
+from .workflow import cycle_theta0_deg, input_arrays, load_bundle
 
 PREDICTED_MERGED_TOPIC = "/model/merged"
 PREDICTED_CYCLES_TOPIC = "/model/cycles"
@@ -22,8 +22,8 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
 
     Yields ``(topic, block)``; the measured merged trace is written beside it.
     """
-    pred = predictions(bundle, cs)[method]
-    m = cycle_metrics(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
+    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
     nan = float("nan")
     for i, k in enumerate(cs.cycles):
         t0 = float(cs.time_s[i])
@@ -31,7 +31,7 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
         yield PREDICTED_MERGED_TOPIC, B.MergedPressure(int(k), theta0, cs.step_deg, pred[i].astype(np.float64), t0)
         yield "/derived/merged", B.MergedPressure(int(k), theta0, cs.step_deg, cs.merged_bar[i], t0)
         for c in range(m.pmax_pred_bar.shape[1]):
-            tdc = 720.0 * round((theta0 + 120.0) / 720.0) + FIRING_TDC_DEG[c]
+            tdc = CYCLE_DEG * round((theta0 - CYCLE_START_DEG) / CYCLE_DEG) + FIRING_TDC_DEG[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
                 int(k), c + 1, tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
                 nan, nan, nan, nan, nan, nan, t0, method)
@@ -45,7 +45,7 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
     cs = load_cycles(processed_path)
     meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
-                          "inputs": list(bundle.inputs), "best_epoch": bundle.ragd.info.get("best_epoch"),
+                          "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),
                           "crankpress": __version__}
     with Recorder(out_path, meta, overwrite=overwrite) as rec:
         for topic, block in predicted_blocks(bundle, cs):
@@ -67,9 +67,9 @@ def reconstruct(model_path, derived_blocks, method: str = "RAGD") -> dict:
 def reconstruction_arrays(bundle, cs, method: str = "RAGD", index=None) -> dict:
     """Target and reconstructed traces of a CycleSet (cycles at ``index``), for the viewer."""
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
-    pred = predictions(bundle, cs)[method][sel]
+    pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))[sel]
     target = cs.merged_bar[sel]
-    m = cycle_metrics(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    m = cycle_errors(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
     return {"theta_deg": cs.theta_deg[0] - 720.0 * cs.cycles[0], "target_bar": target, "predicted_bar": pred,
             "pmax_err_pct": np.nanmean(m.pmax_err_pct, axis=1), "angle_err_deg": np.nanmean(m.theta_err_deg, axis=1),
             "cycles": cs.cycles[sel]}

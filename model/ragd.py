@@ -32,14 +32,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from crankpress.model import _kernels as K
-from crankpress.model.evaluate import cycle_metrics, summarise
+from crankpress.conventions import CYCLE_START_DEG
+from crankpress.model import kernels as K
+from crankpress.model import narx as N
+from crankpress.model.evaluate import cycle_errors, summarise
+from crankpress.model.io import model_document, model_from_document
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling, init_weights, initial_state, predict_scaled
 
-__all__ = ["RagdConfig", "TrainResult", "train_ragd", "train_narx", "closed_loop_derivatives",
+__all__ = ["RagdConfig", "TrainResult", "RagdEstimator", "train_ragd", "train_narx", "closed_loop_derivatives",
            "validation_scores"]
 
 
@@ -93,7 +97,7 @@ class RagdConfig:
     init_w_range: float = 0.5
     init_v_range: float = 0.1
     seed: int = 0
-    theta0_deg: float = -120.0
+    theta0_deg: float = CYCLE_START_DEG
 
     def __post_init__(self):
         if self.block_schedule not in ("repeat", "rotate"):
@@ -145,13 +149,13 @@ def _as_cycles(u, d):
 
 
 def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
-                      theta0_deg: float = -120.0) -> dict:
+                      theta0_deg: float = CYCLE_START_DEG) -> dict:
     """Closed-loop figures of static weights on validation cycles (from zero state)."""
     y, _ = predict_scaled(W, V, config, us_val)
     p = scaling.unscale_target(y).reshape(d_val.shape)
     if not np.all(np.isfinite(p)):
         return {"rmse_bar": np.inf, "pmax_abs_pct": np.inf, "theta_abs_deg": np.inf}
-    s = summarise(cycle_metrics(p, d_val, theta0_deg))
+    s = summarise(cycle_errors(p, d_val, theta0_deg))
     return {"rmse_bar": float(np.sqrt(np.mean((p - d_val) ** 2))),
             "pmax_abs_pct": s["pmax_err_pct"]["mean_abs"],
             "theta_abs_deg": s["theta_err_deg"]["mean_abs"]}
@@ -223,7 +227,7 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
     for epoch in range(cfg.n_epochs):
         us, ds = blocks[epoch % len(blocks)]
         WT_sum, V_sum, stats = np.zeros_like(WT), np.zeros_like(V), np.zeros(K.N_STATS)
-        K._ragd_presentation(WT, V, us, ds, x, DV, DW, pos, hyp, teacher_forced,
+        K.ragd_presentation(WT, V, us, ds, x, DV, DW, pos, hyp, teacher_forced,
                              WT_sum, V_sum, stats)
         T = us.shape[0]
         W_avg, V_avg = np.ascontiguousarray(WT_sum.T) / T, V_sum / T
@@ -262,6 +266,77 @@ def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
                       teacher_forced=False, scaling=scaling, progress=progress)
 
 
+@dataclass(eq=False)
+class RagdEstimator:
+    """The NARX network trained by RAGD, run closed loop: the model stage's estimator.
+
+    Follows :class:`crankpress.model.estimator.Estimator`. Before :meth:`fit` it holds the
+    training settings; after it (or :meth:`from_dict`) the network of the best epoch.
+
+    Parameters
+    ----------
+    narx : NarxConfig, optional
+        Architecture (see :func:`train_narx`).
+    config : RagdConfig, optional
+        Trainer settings.
+    scaling : Scaling, optional
+        Input/target scaling (default: fitted on the training cycles).
+    model : NarxModel, optional
+        The trained network (set by :meth:`fit`).
+
+    Attributes
+    ----------
+    result : TrainResult or None
+        The last :meth:`fit` (curves, best epoch, final online weights); ``None`` when loaded.
+    """
+
+    kind: ClassVar[str] = "ragd"
+    #: Feed back the measured target during training (the teacher-forced baseline).
+    teacher_forced: ClassVar[bool] = False
+
+    narx: NarxConfig | None = None
+    config: RagdConfig | None = None
+    scaling: Scaling | None = None
+    model: NarxModel | None = None
+    result: TrainResult | None = field(default=None, repr=False)
+
+    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> RagdEstimator:
+        """Train by :func:`train_narx`; the validation cycles choose the epoch (required)."""
+        if u_val is None or d_val is None:
+            raise ValueError(f"{type(self).__name__} chooses its epoch on validation cycles: give u_val and d_val")
+        self.result = train_narx(u_train, d_train, u_val, d_val, self.narx, self.config,
+                                 teacher_forced=self.teacher_forced, scaling=self.scaling, progress=progress)
+        self.model = self.result.model
+        return self
+
+    def _trained(self) -> NarxModel:
+        if self.model is None:
+            raise ValueError(f"{type(self).__name__} is not trained: call fit() or from_dict() first")
+        return self.model
+
+    def predict(self, u) -> np.ndarray:
+        """Closed loop from zero delay lines, :func:`crankpress.model.narx.predict_closed_loop`."""
+        return N.predict_closed_loop(self._trained(), u)
+
+    def initial_state(self) -> N.NarxState:
+        """Zero delay lines."""
+        return N.initial_state(self._trained())
+
+    def predict_stream(self, state, u_block) -> tuple[N.NarxState, np.ndarray]:
+        """One block, :func:`crankpress.model.narx.predict_stream` (bit-exact for any cut)."""
+        return N.predict_stream(self._trained(), state, u_block)
+
+    def to_dict(self) -> dict:
+        """The network's document (format ``crankpress.narx/1``, weights ``W``, ``V`` as arrays)."""
+        return model_document(self._trained())
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RagdEstimator:
+        """Inverse of :meth:`to_dict` (a model file's content)."""
+        model = model_from_document(data, cls.kind)
+        return cls(model.config, scaling=model.scaling, model=model)
+
+
 def closed_loop_derivatives(W, V, config: NarxConfig, us):
     """Closed-loop outputs and their RTRL total derivatives at fixed weights.
 
@@ -285,7 +360,7 @@ def closed_loop_derivatives(W, V, config: NarxConfig, us):
     m, n, l_out = W.shape[0], W.shape[1], config.output_delay
     T = us.shape[0]
     y, dV, dWT = np.empty(T), np.empty((T, m + 1)), np.empty((T, n, m))
-    K._closed_loop_derivatives(np.ascontiguousarray(W.T), V, us,
+    K.closed_loop_derivatives_kernel(np.ascontiguousarray(W.T), V, us,
                                initial_state(config).regressor, np.zeros((l_out + 1, m + 1)),
                                np.zeros((l_out + 1, n, m)), y, dV, dWT)
     return y, dV, np.ascontiguousarray(dWT.transpose(0, 2, 1))

@@ -1,7 +1,10 @@
 """Train, evaluate and predict on processed recordings: RAGD beside its three baselines.
 
 Glue between :class:`crankpress.process.dataset.CycleSet` (angle-domain arrays per cycle)
-and the model stage. A trained *bundle* is four plain-data files with one stem:
+and the model stage. A trained :class:`Bundle` maps method names to estimators
+(:class:`crankpress.model.estimator.Estimator`); training, scoring and prediction loop
+over them. Its files (:func:`save_bundle`, :func:`load_bundle`; layout in
+:mod:`crankpress.model.io`) are plain data with one stem:
 
 * ``STEM.json`` + ``STEM.npz``: the RAGD model (best epoch), provenance, chosen epoch;
 * ``STEM.teacher_forced.json`` + ``.npz``: the teacher-forced baseline network;
@@ -11,17 +14,16 @@ and the model stage. A trained *bundle* is four plain-data files with one stem:
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .baselines import AverageCycle, PhysicalInverse, train_teacher_forced
-from .evaluate import cycle_metrics, summarise
-from .io import load_model, save_model
-from .narx import NarxConfig, Scaling, predict_closed_loop
-from .ragd import RagdConfig, train_ragd
+from .baselines import AverageCycle, PhysicalInverse, TeacherForced
+from .evaluate import cycle_errors, summarise
+from .io import load_bundle_files, save_bundle_files
+from .narx import NarxConfig, Scaling
+from .ragd import RagdConfig, RagdEstimator
 
 #: Input name (CLI) -> (CycleSet attribute or method, name with unit stored in the model).
 INPUTS = {
@@ -70,69 +72,96 @@ class Split:
 
 @dataclass
 class Bundle:
-    """A trained RAGD model and its baselines."""
+    """Trained estimators of one training run.
 
-    ragd: object
-    teacher_forced: object | None
-    physical: PhysicalInverse | None
-    average: AverageCycle
+    Attributes
+    ----------
+    estimators : dict
+        Method name (as printed in the tables, :data:`METHODS`) -> estimator, in table
+        order; ``"RAGD"`` is the model itself, the others are baselines.
+    inputs : tuple of str
+        Input short names (keys of :data:`INPUTS`).
+    curves : dict
+        Per-epoch curves of each epoch-wise trainer (method name -> curves) and its chosen
+        epoch (``"<kind>_best_epoch"``, e.g. ``ragd_best_epoch``).
+    provenance : dict
+        Plain data: recording, split, inputs.
+    """
+
+    estimators: dict
     inputs: tuple
     curves: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
 
+    @property
+    def model(self):
+        """The RAGD network (:class:`crankpress.model.narx.NarxModel`)."""
+        return self.estimators["RAGD"].model
+
+
+def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
+                       baselines: bool = True, scaling: Scaling | None = None) -> dict:
+    """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
+
+    Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
+    the inputs, the physical inverse on it, unless ``baselines`` is false; the average
+    cycle always (it costs nothing).
+    """
+    est = {"RAGD": RagdEstimator(narx, ragd, scaling)}
+    if baselines:
+        est["teacher forced"] = TeacherForced(narx, ragd, scaling)
+        alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
+        if alpha:
+            est["physical inverse"] = PhysicalInverse(input_index=alpha[0], theta0_deg=theta0_deg,
+                                                      step_deg=step_deg)
+    est["average cycle"] = AverageCycle()
+    return est
+
 
 def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, narx: NarxConfig | None = None,
                  ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None,
-                 scaling: Scaling | None = None) -> Bundle:
+                 scaling: Scaling | None = None, estimators: dict | None = None) -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
     ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
     input and of the target over the training cycles); the same for RAGD and teacher forced.
+    ``estimators``: name -> untrained estimator, to train instead of
+    :func:`default_estimators` (which ``narx``, ``ragd``, ``baselines`` and ``scaling``
+    configure). ``progress(method, epoch, train_rmse_bar, val_rmse_bar)``.
     """
     split = split or Split.sequential(len(cs))
     u = input_arrays(cs, inputs)
     d = cs.merged_bar
     theta0 = cycle_theta0_deg(cs)
-    cfg = ragd or RagdConfig(theta0_deg=theta0)
-    names = tuple(INPUTS[n][1] for n in inputs)
-    narx = narx or NarxConfig(n_inputs=len(inputs), input_names=names)
+    if estimators is None:
+        names = tuple(INPUTS[n][1] for n in inputs)
+        estimators = default_estimators(
+            inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
+            ragd=ragd or RagdConfig(theta0_deg=theta0), theta0_deg=theta0, step_deg=cs.step_deg,
+            baselines=baselines, scaling=scaling)
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
-    res = train_ragd(utr, dtr, uval, dval, cfg, narx, scaling=scaling,
-                     progress=(lambda e, t, v: progress("RAGD", e, t, v)) if progress else None)
+    curves = {}
+    for name, est in estimators.items():
+        est.fit(utr, dtr, uval, dval,
+                progress=(lambda e, t, v, name=name: progress(name, e, t, v)) if progress else None)
+        if isinstance(est, RagdEstimator):
+            curves[name] = {k: v.tolist() for k, v in est.result.curves.items()}
+            curves[f"{est.kind}_best_epoch"] = est.result.best_epoch
     prov = dict(provenance or {})
     prov.update({"inputs": list(inputs), "train_cycles": [int(c) for c in cs.cycles[split.train]],
                  "val_cycles": [int(c) for c in cs.cycles[split.val]],
                  "test_cycles": [int(c) for c in cs.cycles[split.test]]})
-    curves = {"RAGD": {k: v.tolist() for k, v in res.curves.items()}, "ragd_best_epoch": res.best_epoch}
-    tf = phys = None
-    if baselines:
-        tf_res = train_teacher_forced(utr, dtr, uval, dval, cfg, narx, scaling=scaling,
-                                      progress=(lambda e, t, v: progress("teacher forced", e, t, v))
-                                      if progress else None)
-        tf = tf_res.model
-        curves["teacher forced"] = {k: v.tolist() for k, v in tf_res.curves.items()}
-        curves["teacher_forced_best_epoch"] = tf_res.best_epoch
-        if "alpha" in inputs or "alpha_synth" in inputs:
-            col = [i for i, n in enumerate(inputs) if n.startswith("alpha")][0]
-            phys = PhysicalInverse(input_index=col, theta0_deg=theta0, step_deg=cs.step_deg).fit(utr, dtr)
-    avg = AverageCycle().fit(utr, dtr)
-    return Bundle(res.model, tf, phys, avg, tuple(inputs), curves, prov)
+    return Bundle(dict(estimators), tuple(inputs), curves, prov)
 
 
 def predictions(bundle: Bundle, cs) -> dict:
     """Reconstructed merged pressure (n_cycles, samples) of every method for a CycleSet."""
     u = input_arrays(cs, bundle.inputs)
-    out = {"RAGD": predict_closed_loop(bundle.ragd, u)}
-    if bundle.teacher_forced is not None:
-        out["teacher forced"] = predict_closed_loop(bundle.teacher_forced, u)
-    if bundle.physical is not None:
-        out["physical inverse"] = bundle.physical.predict(u)
-    out["average cycle"] = bundle.average.predict(u)
-    return out
+    return {name: est.predict(u) for name, est in bundle.estimators.items()}
 
 
 def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
-    """Summaries (method -> :func:`summarise` dict) and per-cycle metrics on cycles ``index``.
+    """Summaries (method -> :func:`summarise` dict) and per-cycle errors on cycles ``index``.
 
     The closed-loop prediction runs over the whole CycleSet (the network's state flows
     from cycle to cycle as on a live engine); only the cycles at ``index`` are scored.
@@ -140,46 +169,21 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
     preds = predictions(bundle, cs)
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     theta0 = cycle_theta0_deg(cs)
-    per_cycle = {m: cycle_metrics(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg)
+    per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg)
                  for m, p in preds.items()}
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 
 
 def save_bundle(stem, bundle: Bundle) -> Path:
     """Write the bundle's files (plain JSON + npz, no pickle); returns the main JSON."""
-    stem = Path(stem)
-    stem = stem.with_suffix("") if stem.suffix == ".json" else stem
-    main = save_model(stem, bundle.ragd, bundle.provenance)
-    if bundle.teacher_forced is not None:
-        save_model(stem.with_name(stem.name + ".teacher_forced"), bundle.teacher_forced, bundle.provenance)
-    phys = None
-    if bundle.physical is not None:
-        phys = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
-                for k, v in asdict(bundle.physical).items() if k != "geometry"}
-        phys["eps_fractions"] = list(phys["eps_fractions"])
-    doc = {"inputs": list(bundle.inputs), "physical_inverse": phys,
-           "average_cycle_bar": [float(v) for v in bundle.average.mean_cycle_bar]}
-    stem.with_name(stem.name + ".baselines.json").write_text(json.dumps(doc, indent=1))
-    stem.with_name(stem.name + ".curves.json").write_text(json.dumps(bundle.curves))
-    return main
+    return save_bundle_files(stem, bundle.estimators, bundle.inputs, bundle.curves, bundle.provenance)
 
 
 def load_bundle(path) -> Bundle:
-    """Inverse of :func:`save_bundle` (``path``: the main JSON or the stem)."""
-    p = Path(path)
-    stem = p.with_suffix("") if p.suffix == ".json" else p
-    ragd = load_model(stem)
-    tf_path = stem.with_name(stem.name + ".teacher_forced.json")
-    tf = load_model(tf_path) if tf_path.exists() else None
-    base_path = stem.with_name(stem.name + ".baselines.json")
-    doc = json.loads(base_path.read_text()) if base_path.exists() else {}
-    phys = None
-    if doc.get("physical_inverse"):
-        d = dict(doc["physical_inverse"])
-        d["eps_fractions"] = tuple(d["eps_fractions"])
-        phys = PhysicalInverse(**d)
-    avg = AverageCycle(np.asarray(doc.get("average_cycle_bar", []), dtype=np.float64))
-    curves_path = stem.with_name(stem.name + ".curves.json")
-    curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
-    inputs = tuple(doc.get("inputs") or [k for k, v in INPUTS.items() if v[1] in ragd.config.input_names])
-    return Bundle(ragd, tf, phys, avg, inputs, curves, ragd.info.get("provenance", {}))
+    """Inverse of :func:`save_bundle` (``path``: the main JSON or the stem); reads every
+    bundle written so far."""
+    estimators, inputs, curves, provenance = load_bundle_files(path)
+    if inputs is None:
+        names = estimators["RAGD"].model.config.input_names
+        inputs = tuple(k for k, v in INPUTS.items() if v[1] in names)
+    return Bundle(estimators, inputs, curves, provenance)

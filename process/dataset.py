@@ -63,14 +63,6 @@ class CycleSet:
     def step_deg(self) -> float:
         return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
 
-    def select(self, index) -> CycleSet:
-        """The cycles at ``index`` (slice, boolean mask or integer array)."""
-        idx = np.arange(len(self))[index]
-        return CycleSet(self.cycles[idx], self.theta_deg[idx], self.omega_rad_s[idx], self.alpha_rad_s2[idx],
-                        self.merged_bar[idx], self.pressure_bar[idx],
-                        {k: v[idx] for k, v in self.metrics.items()}, self.dropped, self.metadata,
-                        None if self.time_s is None else self.time_s[idx])
-
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
         """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N)."""
         from .pipeline import PipelineConfig

@@ -121,18 +121,6 @@ def _backward_segments(sos, x, zi_unit, segment, lookahead, n_segments, out):
         out[start:start + segment] = scratch[:segment]
 
 
-def backward_segments_reference(sos, x, zi_unit, segment, lookahead, n_segments):
-    """Plain-NumPy reference of :func:`_backward_segments` (``scipy.signal.sosfilt`` of each
-    reversed segment from the steady state of its last sample)."""
-    import scipy.signal
-    out = np.empty(n_segments * segment)
-    for j in range(n_segments):
-        seg = x[j * segment:(j + 1) * segment + lookahead][::-1]
-        y, _ = scipy.signal.sosfilt(sos, seg, zi=zi_unit * seg[0])
-        out[j * segment:(j + 1) * segment] = y[::-1][:segment]
-    return out
-
-
 def sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Causal SOS filter: ``(y, zf)``, like ``scipy.signal.sosfilt(sos, x, zi=zi)``."""
     sos = np.ascontiguousarray(sos, dtype=np.float64)

@@ -24,9 +24,8 @@ import numba
 import numpy as np
 
 from ..engine import EngineGeometry
-from .heat_release import apparent_heat_release_j, mfb_angles_deg
 
-__all__ = ["MetricsConfig", "CycleMetrics", "cycle_metrics", "cycle_metrics_array", "cycle_metrics_reference",
+__all__ = ["MetricsConfig", "CycleFigures", "cycle_metrics", "cycle_metrics_array",
            "pmax_refined", "imep_bar", "point_statistics"]
 
 
@@ -42,8 +41,13 @@ class MetricsConfig:
 
 
 @dataclass(frozen=True)
-class CycleMetrics:
-    """Figures of one cylinder cycle."""
+class CycleFigures:
+    """The nine figures of one cylinder cycle as :func:`cycle_metrics` computes them.
+
+    Not a recorded block: the pipeline writes
+    :class:`crankpress.recording.blocks.CycleMetrics` (which adds the firing TDC and the
+    time, and leaves out ``heat_j``) from the rows of :func:`cycle_metrics_array`.
+    """
 
     cycle: int
     cylinder: int
@@ -368,7 +372,7 @@ def _grid_of(th: np.ndarray) -> tuple:
     return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
 
 
-def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
+def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleFigures:
     """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
 
     The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
@@ -382,7 +386,7 @@ def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = N
         p = np.ascontiguousarray(p, dtype=np.float64)
     out = np.empty(9)
     _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
-    return CycleMetrics(cc.cycle, cc.cylinder, *out.tolist())
+    return CycleFigures(cc.cycle, cc.cylinder, *out.tolist())
 
 
 @numba.njit(cache=True)
@@ -405,7 +409,7 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
 def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None,
                         runs=None) -> np.ndarray:
     """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
-    order of :class:`CycleMetrics` after ``cylinder``; one kernel call per run of cycles
+    order of :class:`CycleFigures` after ``cylinder``; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
     outside the runs, or all without them, one call each)."""
     cfg = config if config is not None else MetricsConfig()
@@ -431,23 +435,8 @@ def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | N
 _PREPARED: dict = {}
 
 
-def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleMetrics:
-    """Plain-NumPy version of :func:`cycle_metrics` (the reference of the tests)."""
-    cfg = config if config is not None else MetricsConfig()
-    th, p = cc.theta_local_deg, cc.p_bar
-    pmax, theta_pmax = pmax_refined(th, p, cfg.pmax_search_deg, cfg.pmax_fit_half_width_deg,
-                                    cfg.pmax_fit_degree)
-    net = imep_bar(th, p, geometry, -360.0, 360.0)
-    gross = imep_bar(th, p, geometry, -180.0, 180.0)
-    i0, i1 = np.searchsorted(th, [cfg.hr_window_deg[0] - 1e-9, cfg.hr_window_deg[1] + 1e-9])
-    q = apparent_heat_release_j(th[i0:i1], p[i0:i1], geometry, cfg.polytropic_n)
-    mfb = mfb_angles_deg(th[i0:i1], q)
-    return CycleMetrics(cc.cycle, cc.cylinder, pmax, theta_pmax, net, gross, gross - net,
-                        float(mfb[0]), float(mfb[1]), float(mfb[2]), float(q[-1]))
-
-
 def point_statistics(metrics) -> dict:
-    """Test-point statistics of a list of :class:`CycleMetrics`.
+    """Test-point statistics of a list of :class:`CycleFigures`.
 
     Returns
     -------

@@ -1,8 +1,14 @@
-"""Offline processing of a recording file into a derived recording (``crankpress process``)."""
+"""Offline processing of a recording file into a derived recording (``crankpress process``).
+
+:func:`process_recording` picks the chain's configuration from the file's topics
+(:func:`~crankpress.process.pipeline.recording_kind`: test-bed encoder or tooth wheel),
+reads the raw topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
+:func:`~crankpress.process.pipeline.run` and writes the result with
+:func:`~crankpress.process.derived.write_derived`.
+"""
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,13 +16,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .. import __version__
 from ..recording import blocks as B
 from ..recording.reader import open_recording
-from ..recording.recorder import Recorder
-from .calibration import EncoderCalibration
 from .coalesce import coalesce
-from .pipeline import PipelineConfig, pipeline_flush, pipeline_init, pipeline_step
+from .derived import write_derived
+from .pipeline import PipelineConfig, recording_kind, run
 
 RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"]
 #: Offline processing merges raw blocks into runs of about this many seconds.
@@ -36,103 +40,86 @@ class ProcessSummary:
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
 
+    def add(self, d) -> None:
+        """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
+        name = type(d).__name__
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if isinstance(d, B.Marker):
+            (self.excluded_revolutions if d.kind == "excluded_revolution" else self.skipped_cycles).append(d.detail)
+        elif isinstance(d, B.CycleMetrics):
+            self.pmax_bar.append(d.pmax_bar)
+            self.imep_net_bar.append(d.imep_net_bar)
 
-def sha256_of(path, chunk: int = 1 << 20) -> str:
-    """SHA-256 of a file (provenance of derived recordings)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while data := f.read(chunk):
-            h.update(data)
-    return h.hexdigest()
+
+def _raw_topics(src: Path, topics: list, kind: str) -> list:
+    if kind == "encoder":
+        return RAW_TOPICS
+    teeth = [t for t in topics if t.startswith("/raw/teeth/")]
+    if len(teeth) > 1:
+        raise ValueError(f"{src}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
+    return teeth
 
 
-def run_pipeline(blocks, config: PipelineConfig, sinks=(), on_block=None):
-    """Feed raw blocks through the chain; hand every derived block to each sink.
-
-    Returns the list of derived blocks.
-    """
-    state = pipeline_init(config)
-    out_all = []
+def _with_progress(blocks, bar):
+    """``blocks`` unchanged, advancing ``bar`` (seconds of data) every half second of data."""
+    shown = 0.0
     for block in blocks:
-        state, out = pipeline_step(state, block)
-        if on_block is not None:
-            on_block(block)
-        for d in out:
-            for sink in sinks:
-                sink(d)
-        out_all += out
-    state, out = pipeline_flush(state)
-    for d in out:
-        for sink in sinks:
-            sink(d)
-    return out_all + out
+        target = min(round(block.time_s, 1), bar.total)
+        if target - shown >= 0.5:
+            bar.update(target - shown)
+            shown = target
+        yield block
+    bar.update(bar.total - shown)
 
 
-def process_recording(src, dst, *, calibration: EncoderCalibration | None = None, step_deg: float = 1.0,
-                      overwrite: bool = False, progress: bool = True, listeners=()) -> ProcessSummary:
+def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
+                      progress: bool = True, listeners=()) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
-    The derived file carries the source's engine/sensor/test-point metadata, a
-    ``provenance`` section (source file and SHA-256, encoder calibration, crankpress
-    version, settings) and the calibration table as the attachment ``encoder.json``.
+    A recording with raw encoder topics goes through the encoder path (kinematics,
+    pressure, cycles, metrics in the convention frame); one with only a tooth wheel
+    (``/raw/teeth/...``, e.g. an imported CAN log) through the tooth path (kinematics at
+    tooth resolution in the wheel frame). The derived file's metadata and provenance are
+    those of :func:`~crankpress.process.derived.derived_metadata`.
+
+    Parameters
+    ----------
+    src, dst : path
+        Raw recording; derived recording to create.
+    calibration : EncoderCalibration or ToothCalibration, optional
+        Of the path the recording takes (:func:`~crankpress.process.pipeline.recording_kind`).
+    step_deg : float
+        Crank-angle grid step of the encoder path, deg.
+    overwrite : bool
+        Replace an existing ``dst``.
+    progress : bool
+        Show a progress bar.
+    listeners : sequence of callables
+        Each gets every derived block too (e.g. a viewer).
     """
     src, dst = Path(src), Path(dst)
     rec = open_recording(src)
-    if not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
-        raise ValueError(f"{src}: no raw encoder topics (/raw/encoder/...); is it a raw recording?")
-    config = PipelineConfig.from_metadata(rec.metadata, calibration=calibration, step_deg=step_deg)
-    provenance = {
-        "source_recording": src.name,
-        "source_sha256": sha256_of(src),
-        "encoder_calibration": calibration.source if calibration is not None else "none (nominal 1 deg marks)",
-        "step_deg": step_deg,
-        "crankpress": __version__,
-    }
-    metadata = {k: v for k, v in rec.metadata.items() if k in ("source", "engine", "sensors", "test_point",
-                                                                 "simulator", "seed")}
-    metadata["provenance"] = provenance
-    attachments = [("encoder.json", "application/json", calibration.to_json().encode())] if calibration else []
+    topics = [t.topic for t in rec.topics()]
+    try:
+        kind = recording_kind(topics)
+    except ValueError as e:
+        raise ValueError(f"{src}: {e}") from None
+    raw = _raw_topics(src, topics, kind)
+    config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg)
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
     start = time.perf_counter()
     bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]")
-    shown = [0.0]
-
-    def on_block(block):
-        target = min(round(block.time_s, 1), bar.total)
-        if target - shown[0] >= 0.5:
-            bar.update(target - shown[0])
-            shown[0] = target
-
-    if dst.exists() and not overwrite:
-        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
-    partial = dst.with_name(dst.name + ".partial")  # renamed when complete: no half-processed output
-    with Recorder(partial, metadata, attachments, overwrite=True) as out:
-        def sink(d):
-            out.write(d)
-            name = type(d).__name__
-            summary.counts[name] = summary.counts.get(name, 0) + 1
-            if isinstance(d, B.Marker):
-                (summary.excluded_revolutions if d.kind == "excluded_revolution"
-                 else summary.skipped_cycles).append(d.detail)
-            elif isinstance(d, B.CycleMetrics):
-                summary.pmax_bar.append(d.pmax_bar)
-                summary.imep_net_bar.append(d.imep_net_bar)
-
-        # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
-        # same output (chunk-size invariance) at a fraction of the per-call overhead
-        blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
-        try:
-            run_pipeline(blocks, config, sinks=(sink, *listeners), on_block=on_block)
-        except BaseException:
-            out.close()
-            partial.unlink(missing_ok=True)
-            raise
-    partial.replace(dst)
-    bar.update(bar.total - shown[0])
-    bar.close()
+    # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
+    # same output (chunk-size invariance) at a fraction of the per-call overhead
+    blocks = _with_progress(coalesce((b for _, _, b in rec.iter_messages(raw)), COALESCE_S), bar)
+    try:
+        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
+                      source_metadata=rec.metadata, overwrite=overwrite)
+    finally:
+        bar.close()
     summary.wall_s = time.perf_counter() - start
     return summary
 
@@ -153,70 +140,3 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  {len(s.skipped_cycles)} cylinder-cycles skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
     return "\n".join(lines)
-
-
-def tooth_derived_blocks(blocks, calibration=None):
-    """The production-wheel path over ToothBlocks: Kinematics at tooth resolution + Markers.
-
-    Angles are in the wheel frame (0 = the first tooth after the gap of the first
-    synchronised revolution): a tooth wheel alone cannot tell the firing TDC.
-    """
-    from .kinematics import kinematics_flush, kinematics_step
-    from .teeth import teeth_init, teeth_step, tooth_kinematics_init
-
-    teeth_state = kin = None
-    for block in blocks:
-        if not isinstance(block, B.ToothBlock):
-            continue
-        if teeth_state is None:
-            teeth_state = teeth_init(block.teeth, block.missing)
-            kin = tooth_kinematics_init(calibration, teeth=block.teeth, missing=block.missing,
-                                        timer_hz=block.timer_hz)
-        teeth_state, revs = teeth_step(teeth_state, block)
-        for r, reason in revs.reasons:
-            yield B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
-                           f"/raw/teeth/{block.channel}", {"revolution": str(r)})
-        kin, grids = kinematics_step(kin, revs)
-        for g in grids:
-            yield _tooth_kinematics(g)
-    if kin is not None:
-        kin, grids = kinematics_flush(kin)
-        for g in grids:
-            yield _tooth_kinematics(g)
-
-
-def _tooth_kinematics(g) -> B.Kinematics:
-    return B.Kinematics(g.segment, g.first_index, g.step_deg, 0.0, g.t_s, g.omega_rad_s, g.alpha_rad_s2,
-                        g.omega_raw_rad_s, g.alpha_raw_rad_s2, float(g.t_s[0]))
-
-
-def process_tooth_recording(src, dst, *, calibration=None, overwrite: bool = False) -> ProcessSummary:
-    """Process the /raw/teeth/ topics of ``src`` (e.g. an imported CAN log) into ``dst``."""
-    src, dst = Path(src), Path(dst)
-    rec = open_recording(src)
-    topics = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
-    if not topics:
-        raise ValueError(f"{src}: no tooth topics (/raw/teeth/...)")
-    if len(topics) > 1:
-        raise ValueError(f"{src}: several tooth wheels ({', '.join(topics)}); one at a time is supported")
-    if dst.exists() and not overwrite:
-        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
-    metadata = {k: v for k, v in rec.metadata.items() if k in ("source", "engine", "sensors", "test_point")}
-    metadata["provenance"] = {"source_recording": src.name, "source_sha256": sha256_of(src),
-                              "tooth_calibration": calibration.source if calibration else "none (nominal pitch)",
-                              "frame": "wheel (0 = first tooth after the gap)", "crankpress": __version__}
-    attachments = [("teeth.json", "application/json", calibration.to_json().encode())] if calibration else []
-    summary = ProcessSummary(path=dst)
-    t0_ns, t1_ns = rec.time_range_ns()
-    summary.data_s = (t1_ns - t0_ns) / 1e9
-    start = time.perf_counter()
-    partial = dst.with_name(dst.name + ".partial")
-    with Recorder(partial, metadata, attachments, overwrite=True) as out:
-        for d in tooth_derived_blocks((b for _, _, b in rec.iter_messages(topics)), calibration):
-            out.write(d)
-            summary.counts[type(d).__name__] = summary.counts.get(type(d).__name__, 0) + 1
-            if isinstance(d, B.Marker):
-                summary.excluded_revolutions.append(d.detail)
-    partial.replace(dst)
-    summary.wall_s = time.perf_counter() - start
-    return summary

@@ -1,16 +1,26 @@
 """The processing chain: raw blocks in, derived blocks out, live or offline.
 
+Two configurations of one chain (:attr:`PipelineConfig.kind`, chosen from a recording's
+topics by :func:`recording_kind`):
+
 ```
+"encoder" (test-bed encoder + ADC):
 CounterBlock ─► edges ─► revolutions ─┬─► kinematics ─────────────► Kinematics
 AnalogBlock ──────────────────────────┴─► pressure ─► cycles ─┬──► CylinderPressure, MergedPressure
                                                               └──► CycleMetrics (+ Marker for skips)
+"teeth" (production tooth wheel, e.g. an imported CAN log):
+ToothBlock ─► teeth ─► kinematics ─► Kinematics (wheel frame, tooth resolution)
 ```
 
 :func:`pipeline_step` is itself a pure ``(state, block) -> (state, outputs)`` stage made
-of the stages above; :func:`process_blocks_live` runs it over any iterable of blocks (a
-file being read, or a source being recorded) and yields the derived blocks as soon as
-they are complete. Kinematics is held back until the firing TDC is known, so that every
-derived block is in the convention frame (0 deg = firing TDC of cylinder 1).
+of the stages above (:func:`pipeline_init` / :func:`pipeline_flush` start and end it).
+There is one driver, :func:`run`, a generator over any iterable of blocks (a file being
+read), and its push form :class:`LivePipeline`, a recorder listener beside a recording
+being made; both yield the derived blocks as soon as they are complete. On the encoder
+path kinematics is held back until the firing TDC is known, so that every derived block
+is in the convention frame (0 deg = firing TDC of cylinder 1); a tooth wheel alone cannot
+tell the firing TDC, so that path stays in the wheel frame (0 = the first tooth after the
+gap of the first synchronised revolution).
 """
 
 from __future__ import annotations
@@ -29,13 +39,52 @@ from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
 from .revolutions import RevolutionState, revolutions_step
 from .state import evolve
+from .teeth import TeethState, teeth_init, teeth_step, tooth_kinematics_init
+from .tooth_calibration import ToothCalibration
+
+#: Values of :attr:`PipelineConfig.kind`.
+KINDS = ("encoder", "teeth")
+
+
+def recording_kind(topics) -> str:
+    """Which configuration of the chain processes a recording with these topics.
+
+    ``"encoder"`` when it has raw encoder topics (``/raw/encoder/...``), else ``"teeth"``
+    when it has tooth topics (``/raw/teeth/...``).
+
+    Raises
+    ------
+    ValueError
+        Neither (not a raw recording).
+    """
+    topics = list(topics)
+    if any(t.startswith("/raw/encoder/") for t in topics):
+        return "encoder"
+    if any(t.startswith("/raw/teeth/") for t in topics):
+        return "teeth"
+    raise ValueError("no raw encoder topics (/raw/encoder/...) nor tooth topics (/raw/teeth/...); "
+                     "is it a raw recording?")
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """What the chain needs to know besides the data."""
+    """What the chain needs to know besides the data.
 
-    calibration: EncoderCalibration | None = None
+    Parameters
+    ----------
+    kind : {"encoder", "teeth"}
+        ``"encoder"``: counter + ADC blocks -> kinematics, pressure, cycles, metrics;
+        ``"teeth"``: tooth blocks -> kinematics only, on the nominal tooth pitch grid
+        (``step_deg``, ``pressure``, ``cycles``, ``metrics`` and ``with_pressure`` do not
+        apply). Blocks of the other kind are ignored.
+    calibration : EncoderCalibration or ToothCalibration, optional
+        The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
+    step_deg : float
+        Crank-angle grid step of the encoder path, deg.
+    """
+
+    kind: str = "encoder"
+    calibration: EncoderCalibration | ToothCalibration | None = None
     step_deg: float = 1.0
     geometry: EngineGeometry = field(default_factory=EngineGeometry)
     pressure: PressureConfig | None = None
@@ -52,22 +101,29 @@ class PipelineConfig:
                              **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
         return cls(geometry=geo, **kwargs)
 
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+
 
 @dataclass(frozen=True)
 class PipelineState:
     config: PipelineConfig
     edges: EdgeState
     revs: RevolutionState
-    kin: KinematicsState
+    kin: KinematicsState | None  # tooth path: None until the first ToothBlock tells the wheel
     pressure: object | None
     cycles: object | None
     held: tuple = ()  # CrankGrid pieces waiting for the firing TDC
     reported_excluded: int = 0
+    teeth: TeethState | None = None
 
 
 def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e6) -> PipelineState:
     """Fresh state of the whole chain."""
     cfg = config or PipelineConfig()
+    if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, None, None)
     ppr = cfg.calibration.ppr if cfg.calibration is not None else 360
     kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     pressure = cycles = None
@@ -120,6 +176,8 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     """Feed one raw block; return the new state and the derived blocks now complete."""
     out: list = []
     changes = {}
+    if state.config.kind == "teeth":
+        return _tooth_step(state, block) if isinstance(block, B.ToothBlock) else (state, out)
     if isinstance(block, B.CounterBlock):
         edges_state, edges = edges_step(state.edges, block)
         revs_state, revs = revolutions_step(state.revs, edges)
@@ -155,9 +213,26 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     return state, out
 
 
+def _tooth_step(state: PipelineState, block: B.ToothBlock) -> tuple[PipelineState, list]:
+    """:func:`pipeline_step` of the tooth path: teeth -> kinematics, in the wheel frame."""
+    teeth_state, kin = state.teeth, state.kin
+    if teeth_state is None:
+        teeth_state = teeth_init(block.teeth, block.missing)
+        kin = tooth_kinematics_init(state.config.calibration, teeth=block.teeth, missing=block.missing,
+                                    timer_hz=block.timer_hz)
+    teeth_state, revs = teeth_step(teeth_state, block)
+    out = [B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
+                    f"/raw/teeth/{block.channel}", {"revolution": str(r)}) for r, reason in revs.reasons]
+    kin, grids = kinematics_step(kin, revs)
+    out.extend(_kinematics_block(g, 0.0) for g in grids)
+    return evolve(state, teeth=teeth_state, kin=kin), out
+
+
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     """End of the record: finish every stage."""
     out: list = []
+    if state.kin is None:  # tooth path without a single ToothBlock
+        return state, out
     kin_state, grids = kinematics_flush(state.kin)
     state = evolve(state, kin=kin_state)
     if state.cycles is not None:
@@ -173,11 +248,74 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     return state, out
 
 
-def process_blocks_live(blocks: Iterable, config: PipelineConfig | None = None) -> Iterator:
-    """Run the chain over raw blocks, yielding derived blocks as they complete."""
+def run(blocks: Iterable, config: PipelineConfig | None = None, listeners=()) -> Iterator:
+    """Run the chain over raw blocks, yielding the derived blocks as they complete.
+
+    The one driver of the chain (offline; :class:`LivePipeline` is its push form).
+
+    Parameters
+    ----------
+    blocks : iterable
+        Raw blocks in recording order (other types than the chain's are ignored), e.g.
+        those of a file, coalesced (:func:`~crankpress.process.coalesce.coalesce`).
+    config : PipelineConfig, optional
+    listeners : sequence of callables
+        Each gets every derived block too, before it is yielded (e.g. a viewer).
+
+    Yields
+    ------
+    Derived blocks (Kinematics, CylinderPressure, MergedPressure, CycleMetrics, Marker).
+    """
     state = pipeline_init(config)
     for block in blocks:
         state, out = pipeline_step(state, block)
-        yield from out
+        yield from _emit(out, listeners)
     state, out = pipeline_flush(state)
-    yield from out
+    yield from _emit(out, listeners)
+
+
+def _emit(out: list, listeners) -> list:
+    for d in out:
+        for listener in listeners:
+            listener(d)
+    return out
+
+
+class LivePipeline:
+    """The chain as a recorder listener, pushed one raw block at a time (``record --process``).
+
+    The same :func:`pipeline_step` / :func:`pipeline_flush` as :func:`run`, so the derived
+    blocks equal those of processing the finished file.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+    sinks : sequence of callables
+        Each gets every derived block as soon as it is complete (a derived-file
+        recorder's ``write``, a viewer listener, ...).
+
+    Attributes
+    ----------
+    counts : dict
+        Derived blocks handed on so far, by type name.
+    """
+
+    def __init__(self, config: PipelineConfig, sinks=()):
+        self.state = pipeline_init(config)
+        self.sinks = list(sinks)
+        self.counts: dict[str, int] = {}
+
+    def _hand_on(self, out: list) -> None:
+        for d in _emit(out, self.sinks):
+            name = type(d).__name__
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def __call__(self, block) -> None:
+        """Feed one raw block (the recorder calls this for every block it writes)."""
+        self.state, out = pipeline_step(self.state, block)
+        self._hand_on(out)
+
+    def finish(self) -> None:
+        """End of the recording: flush every stage."""
+        self.state, out = pipeline_flush(self.state)
+        self._hand_on(out)

@@ -515,28 +515,6 @@ def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out
     return m
 
 
-def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=None):
-    """Plain-NumPy reference of :func:`_fine_kernel`: (t, values) of the covered points, or -1."""
-    from .interp import lagrange4
-    q = np.arange(j0, j1) * step
-    t = lagrange4(th, tn, q)
-    u = t * fs
-    n = samples.shape[0]
-    ok = (np.floor(u) >= first + 1) & (np.floor(u) <= first + n - 3)
-    if not ok[0]:
-        return -1 if np.floor(u[0]) < first + 1 else (t[:0], np.zeros((0, samples.shape[1])))
-    m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
-    i0 = np.floor(u[:m]).astype(np.int64)
-    s = u[:m] - i0
-    w = np.stack([-s * (s - 1) * (s - 2) * _SIXTH, (s + 1) * (s - 1) * (s - 2) * 0.5,
-                  -(s + 1) * s * (s - 2) * 0.5, (s + 1) * s * (s - 1) * _SIXTH], axis=1)
-    k = i0 - first
-    vals = sum(w[:, i:i + 1] * samples[k - 1 + i] for i in range(4))
-    if scale is not None:
-        vals = vals * scale + offset
-    return t[:m], vals
-
-
 #: Least number of columns of a new fine store (a store rolls over only every few seconds of data).
 _MIN_STORE_COLUMNS = 1 << 19
 

@@ -61,28 +61,13 @@ class RevolutionState:
     deg_channel: str = "deg"
 
 
-def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
-    """Reason a revolution's marks are unusable, or '' if they are fine."""
-    if marks.shape[0] != ppr:
-        return f"{marks.shape[0]} marks instead of {ppr}"
-    intervals = np.diff(marks)
-    if np.any(intervals <= 0) or marks[0] < start or marks[-1] >= end:
-        return "non-increasing edge times"
-    ratio = intervals[1:-1] / (0.5 * (intervals[:-2] + intervals[2:]))
-    bad = np.nonzero((ratio > GLITCH_RATIO) | (ratio < 1.0 / GLITCH_RATIO))[0]
-    if bad.size:
-        k = int(bad[0]) + 1
-        return f"counter glitch: interval mark {k}->{k + 1} is {ratio[k - 1]:.2f}x its neighbours"
-    return ""
-
-
 @numba.njit(cache=True)
 def _index_revolutions(rev, deg, ppr, glitch_ratio, start, end, n_marks, code, glitch_k, glitch_x, mark_ticks):
     """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.
 
     Fills row ``i`` of the outputs for every revolution whose end edge is followed by a
-    fine edge (as :func:`_check`): ``code`` 0 valid, 1 wrong count, 2 non-increasing, 3
-    glitch (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev
+    fine edge (as the oracle in tests/oracles_process.py): ``code`` 0 valid, 1 wrong
+    count, 2 non-increasing, 3 glitch (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev
     edges consumed, deg edges consumed).
     """
     n_rev, n_deg = rev.shape[0], deg.shape[0]
@@ -130,8 +115,9 @@ def _reason(code: int, n_marks: int, ppr: int, k: int, x: float) -> str:
     return ""
 
 
-def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
-    """Add edges of either train; return the revolutions that are now complete."""
+def pending_edges(state: RevolutionState, edges: EdgeTimes) -> tuple[np.ndarray, np.ndarray]:
+    """The state's unconsumed 1-ppr and fine-track edge times with ``edges`` appended to
+    their train (int64 ticks)."""
     rev, deg = state.rev_ticks, state.deg_ticks
     if edges.channel == state.rev_channel:
         rev = np.concatenate((rev, edges.ticks))
@@ -140,6 +126,12 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
     else:
         raise ValueError(f"unexpected pulse train {edges.channel!r} "
                          f"(want {state.rev_channel!r} or {state.deg_channel!r})")
+    return rev, deg
+
+
+def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
+    """Add edges of either train; return the revolutions that are now complete."""
+    rev, deg = pending_edges(state, edges)
     ppr = state.ppr
     if rev.shape[0] < 2 or deg.shape[0] == 0 or deg[-1] < rev[1]:  # no revolution complete yet
         empty = np.zeros(0, np.int64)
@@ -162,42 +154,4 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
                       valid=code == 0, n_marks=n_marks[:n], reasons=reasons)
     new = evolve(state, rev_ticks=rev[used_rev:].copy(), deg_ticks=deg[used_deg:].copy(),
                  next_index=state.next_index + n)
-    return new, out
-
-
-def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
-    """Plain-NumPy reference of :func:`revolutions_step` (one revolution at a time)."""
-    rev, deg = state.rev_ticks, state.deg_ticks
-    if edges.channel == state.rev_channel:
-        rev = np.concatenate((rev, edges.ticks))
-    elif edges.channel == state.deg_channel:
-        deg = np.concatenate((deg, edges.ticks))
-    else:
-        raise ValueError(f"unexpected pulse train {edges.channel!r} "
-                         f"(want {state.rev_channel!r} or {state.deg_channel!r})")
-    ppr = state.ppr
-    rows = []
-    while rev.shape[0] >= 2 and deg.shape[0] and deg[-1] >= rev[1]:
-        start, end = int(rev[0]), int(rev[1])
-        lo, hi = np.searchsorted(deg, [start, end])
-        marks = deg[lo:hi]
-        reason = _check(marks, start, end, ppr)
-        rows.append((start, end, marks if not reason else None, marks.shape[0], reason))
-        rev, deg = rev[1:], deg[hi:]
-    n = len(rows)
-    mark_ticks = np.full((n, ppr), -1, dtype=np.int64)
-    for i, row in enumerate(rows):
-        if row[2] is not None:
-            mark_ticks[i] = row[2]
-    index = np.arange(state.next_index, state.next_index + n, dtype=np.int64)
-    out = Revolutions(
-        index=index,
-        start_ticks=np.array([r[0] for r in rows], dtype=np.int64),
-        end_ticks=np.array([r[1] for r in rows], dtype=np.int64),
-        mark_ticks=mark_ticks,
-        valid=np.array([not r[4] for r in rows], dtype=bool),
-        n_marks=np.array([r[3] for r in rows], dtype=np.int64),
-        reasons=tuple((int(index[i]), r[4]) for i, r in enumerate(rows) if r[4]),
-    )
-    new = evolve(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n)
     return new, out

@@ -11,15 +11,52 @@ from test_pressure import calibration, split_blocks
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
-from crankpress.process.cycles import CyclesConfig, FiringTdcError, cycles_init, cycles_step, process_blocks
+from crankpress.process.coalesce import AnalogRun
+from crankpress.process.cycles import CyclesConfig, FiringTdcError, cycles_flush, cycles_init, cycles_step
+from crankpress.process.edges import EdgeState, edges_step
 from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
 from crankpress.process.metrics import cycle_metrics, imep_bar, pmax_refined, point_statistics
-from crankpress.process.pressure import AngleTrace, PressureOut
+from crankpress.process.pressure import AngleTrace, PressureConfig, PressureOut, pressure_init, pressure_step
+from crankpress.process.revolutions import RevolutionState, revolutions_step
 from crankpress.recording.blocks import AnalogBlock, CounterBlock, TruthCycle, TruthPressure
 
 GEOM = EngineGeometry()
 #: MFB50 of a Wiebe function with a = 5, m = 2: soc + duration * (ln 2 / 5)^(1/3)
 WIEBE50 = (math.log(2.0) / 5.0) ** (1.0 / 3.0)
+
+
+def iter_cycle_outputs(blocks, calibration=None, pressure_config=None, cycles_config=None):
+    """The stages edges -> revolutions -> pressure -> cycles composed, for tests of the
+    cycles stage: the :class:`~crankpress.process.cycles.CyclesOut` of every step, the last
+    that of :func:`cycles_flush` (the chain itself, with kinematics and metrics, is
+    :func:`crankpress.process.pipeline.run`)."""
+    pcfg = pressure_config if pressure_config is not None else PressureConfig()
+    ps = pressure_init(calibration, pcfg)
+    cs = cycles_init(cycles_config, pcfg.fine_step_deg, pcfg.grid_step_deg)
+    es, rs = EdgeState(), RevolutionState()
+    for b in blocks:
+        if isinstance(b, CounterBlock):
+            es, e = edges_step(es, b)
+            rs, item = revolutions_step(rs, e)
+            if not len(item):
+                continue
+        elif isinstance(b, (AnalogBlock, AnalogRun)):
+            item = b
+        else:
+            continue
+        ps, pout = pressure_step(ps, item)
+        if pout.fine:
+            cs, out = cycles_step(cs, pout)
+            yield out
+    yield cycles_flush(cs)[1]
+
+
+def process_blocks(blocks, calibration=None, pressure_config=None, cycles_config=None):
+    """(cylinder cycles, engine cycles, skipped) collected from :func:`iter_cycle_outputs`."""
+    ccs, ecs, skipped = [], [], []
+    for out in iter_cycle_outputs(blocks, calibration, pressure_config, cycles_config):
+        ccs.extend(out.cylinder_cycles), ecs.extend(out.engine_cycles), skipped.extend(out.skipped)
+    return ccs, ecs, skipped
 
 
 @functools.cache

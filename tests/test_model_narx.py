@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from crankpress.model.io import ModelFileError, load_model, save_model
+from crankpress.model.kernels import CL_BLOCK
 from crankpress.model.narx import (
-    _CL_BLOCK,
     NarxConfig,
     NarxModel,
     Scaling,
@@ -84,7 +84,7 @@ def test_scaled_closed_loop_matches_numpy_reference_on_random_networks(n_inputs,
     """Random layouts (neurons not a multiple of 8, no input delay, one feedback tap) and
     large weights (saturated logistics), over several kernel blocks."""
     cfg, W, V = _random_network(n_inputs, d, l_out, m, seed)
-    us = np.random.default_rng(seed + 10).standard_normal((3 * _CL_BLOCK + 17, n_inputs)) * 3.0
+    us = np.random.default_rng(seed + 10).standard_normal((3 * CL_BLOCK + 17, n_inputs)) * 3.0
     y, _ = predict_scaled(W, V, cfg, us)
     ref = reference_closed_loop(W, V, us, d, l_out)
     np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
@@ -101,12 +101,12 @@ def test_nan_input_propagates_like_the_reference():
     assert np.isnan(x[cfg.feedback_index:]).all()
 
 
-@pytest.mark.parametrize("block", [1, 5, _CL_BLOCK - 1, _CL_BLOCK + 1, "random"])
+@pytest.mark.parametrize("block", [1, 5, CL_BLOCK - 1, CL_BLOCK + 1, "random"])
 def test_stream_bit_exact_for_any_split(block):
     """Blocks of one sample, sizes that do not divide the kernel's block, random cuts."""
     cfg, W, V = _random_network(2, 6, 6, 24, 6)
     model = NarxModel(cfg, Scaling(np.zeros(2), np.ones(2), 0.0, 1.0), W, V)
-    u = np.random.default_rng(6).standard_normal((5 * _CL_BLOCK + 3, 2))
+    u = np.random.default_rng(6).standard_normal((5 * CL_BLOCK + 3, 2))
     whole = predict_closed_loop(model, u)
     if block == "random":
         cuts = np.unique(np.random.default_rng(7).integers(0, u.shape[0], 12))

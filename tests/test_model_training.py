@@ -2,35 +2,14 @@
 
 import numpy as np
 import pytest
+from synth_helpers import synthetic_cycles
 
-from crankpress.engine import EngineGeometry
 from crankpress.model.baselines import AverageCycle, PhysicalInverse, train_teacher_forced
-from crankpress.model.evaluate import cycle_metrics, format_table, summarise
+from crankpress.model.evaluate import cycle_errors, format_table, summarise
 from crankpress.model.narx import NarxConfig, predict_closed_loop
 from crankpress.model.ragd import RagdConfig, train_ragd
-from crankpress.model.synth import merge_cylinders, synthesised_acceleration_rad_s2
 
 SMALL = NarxConfig(n_inputs=1, input_delay=4, output_delay=4, n_hidden=8)
-
-
-def synthetic_cycles(n_cycles, seed=0):
-    """Polytropic compression/expansion plus a Wiebe heat release, varying per cycle."""
-    geo = EngineGeometry()
-    rng = np.random.default_rng(seed)
-    theta = -120.0 + np.arange(n_cycles * 720, dtype=np.float64)
-    p = np.empty((theta.size, 3))
-    for c, tdc in enumerate(geo.firing_tdc_deg):
-        local = np.mod(theta - tdc + 360.0, 720.0) - 360.0
-        k = np.floor((theta - tdc + 360.0) / 720.0).astype(int) + 1
-        gain = 1.0 + 0.08 * rng.standard_normal(n_cycles + 2)
-        vol = geo.cylinder_volume_m3(local)
-        motored = 1.0 * (geo.cylinder_volume_m3(180.0) / vol) ** 1.32
-        x = np.clip((local + 15.0) / 55.0, 0.0, None)
-        burn = (1.0 - np.exp(-5.0 * x**3)) * gain[k]
-        p[:, c] = motored * (1.0 + 1.5 * burn * (vol.min() / vol) ** 0.3)
-    d = merge_cylinders(p, theta).reshape(n_cycles, 720)
-    alpha = synthesised_acceleration_rad_s2(p, theta).reshape(n_cycles, 720, 1)
-    return alpha, d
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +37,8 @@ def test_ragd_reduces_validation_error(data):
 
     p = predict_closed_loop(res.model, u[16:])
     p0 = predict_closed_loop(init_model(SMALL, res.model.scaling, seed=3), u[16:])
-    s = summarise(cycle_metrics(p, d[16:]))
-    s0 = summarise(cycle_metrics(p0, d[16:]))
+    s = summarise(cycle_errors(p, d[16:]))
+    s0 = summarise(cycle_errors(p0, d[16:]))
     assert s["mse_bar2"]["mean"] < 0.2 * s0["mse_bar2"]["mean"]
     assert s["pmax_err_pct"]["mean_abs"] < 10.0
 
@@ -95,12 +74,12 @@ def test_baselines_run(data):
     p_inv = inv.predict(u[16:])
     assert np.all(np.isfinite(p_inv)) and p_inv.shape == d[16:].shape
     avg = AverageCycle().fit(u[:8], d[:8]).predict(u[16:])
-    table = format_table({name: summarise(cycle_metrics(p, d[16:]))
+    table = format_table({name: summarise(cycle_errors(p, d[16:]))
                           for name, p in [("teacher forced", p_tf), ("inverse", p_inv),
                                           ("average", avg)]})
     assert "average" in table and table.count("\n") == 4
     # the physical inverse is good away from TDC: better than nothing
-    assert summarise(cycle_metrics(p_inv, d[16:]))["pmax_corr"] > 0.0
+    assert summarise(cycle_errors(p_inv, d[16:]))["pmax_corr"] > 0.0
 
 
 def test_metrics_on_known_shift():
@@ -108,6 +87,6 @@ def test_metrics_on_known_shift():
     local = (th + 120) % 240 - 120
     p = 1 + 10 * np.exp(-0.5 * (local - 15.3) ** 2 / 100)
     q = 1 + 10.5 * np.exp(-0.5 * (local - 16.3) ** 2 / 100)
-    s = summarise(cycle_metrics(q[None, :], p[None, :]))
+    s = summarise(cycle_errors(q[None, :], p[None, :]))
     assert s["theta_err_deg"]["mean"] == pytest.approx(1.0, abs=0.02)
     assert s["pmax_err_pct"]["mean"] == pytest.approx(100 * 0.5 / 11, abs=0.05)

@@ -115,7 +115,9 @@ def test_lookahead_is_bounded_and_stated():
 @pytest.mark.parametrize("n_segments", [0, 1, 3, 4, 5, 9])
 def test_backward_segments_in_lockstep_equal_one_at_a_time_and_scipy(n_segments):
     """Four segments at a time in lockstep: bit-identical to one backward pass per segment."""
-    from crankpress.process.iir import _backward_segments, _sosfilt_backward, backward_segments_reference
+    from oracles_process import backward_segments_reference
+
+    from crankpress.process.iir import _backward_segments, _sosfilt_backward
     sos = order_filter_sos(360)
     zi_unit = np.ascontiguousarray(scipy.signal.sosfilt_zi(sos))
     segment, lookahead = 97, 131

@@ -10,7 +10,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.dataset import cycle_set, load_cycles
-from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.recording.reader import open_recording
 
 
@@ -38,6 +38,36 @@ def test_derived_file_has_topics_and_provenance(files):
     assert attached["mark_deg"] == [float(v) for v in cal.mark_deg]
 
 
+def test_derived_metadata_of_the_three_writers():
+    """One writer of derived provenance: offline encoder, offline tooth wheel, live."""
+    from crankpress import __version__
+    from crankpress.process.derived import derived_metadata
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    src = {"source": {"name": "sim"}, "engine": {"bore_m": 0.08}, "sensors": {}, "test_point": {"speed_rpm": 1000},
+           "simulator": {"v": 1}, "seed": 3, "trigger_angle_deg": 360.0, "can": {}}
+    enc = EncoderCalibration.nominal(360)
+    meta, att = derived_metadata(PipelineConfig(calibration=enc, step_deg=0.5), source_metadata=src,
+                                 source_name="run.mcap", source_sha256="ab" * 32)
+    assert list(meta) == ["source", "engine", "sensors", "test_point", "simulator", "seed", "provenance"]
+    assert meta["provenance"] == {"source_recording": "run.mcap", "source_sha256": "ab" * 32,
+                                  "encoder_calibration": enc.source, "step_deg": 0.5, "crankpress": __version__}
+    assert [a[0] for a in att] == ["encoder.json"] and json.loads(att[0][2])["mark_deg"][1] == 1.0
+    meta, att = derived_metadata(PipelineConfig(kind="teeth"), source_metadata=src, source_name="v.mcap",
+                                 source_sha256="cd" * 32)
+    assert list(meta) == ["source", "engine", "sensors", "test_point", "provenance"] and att == []
+    assert meta["provenance"] == {"source_recording": "v.mcap", "source_sha256": "cd" * 32,
+                                  "tooth_calibration": "none (nominal pitch)",
+                                  "frame": "wheel (0 = first tooth after the gap)", "crankpress": __version__}
+    _, att = derived_metadata(PipelineConfig(kind="teeth", calibration=ToothCalibration.nominal(60, 2)),
+                              source_metadata=src, source_name="v.mcap", source_sha256="cd" * 32)
+    assert [a[0] for a in att] == ["teeth.json"]
+    meta, att = derived_metadata(PipelineConfig(), source_metadata=src, source_name="live.mcap")
+    assert meta["provenance"] == {"source_recording": "live.mcap", "live": True,
+                                  "encoder_calibration": "none (nominal 1 deg marks)"}
+    assert att == []
+
+
 def test_cycles_match_truth(files):
     cs = load_cycles(files / "out.mcap")
     truth = {(c.cycle, c.cylinder): c for c in open_recording(files / "run.mcap").blocks("/truth/cycles")}
@@ -57,7 +87,7 @@ def test_live_pipeline_equals_file_processing(files):
     rec = open_recording(files / "run.mcap")
     cal = EncoderCalibration.load(files / "enc.json")
     cfg = PipelineConfig.from_metadata(rec.metadata, calibration=cal)
-    live = cycle_set(process_blocks_live(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3).blocks(), cfg))
+    live = cycle_set(run(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3).blocks(), cfg))
     offline = load_cycles(files / "out.mcap")
     assert np.array_equal(live.cycles, offline.cycles)
     for f in ("omega_rad_s", "alpha_rad_s2", "merged_bar", "pressure_bar"):

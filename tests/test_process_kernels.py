@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles_process import (
+    column_mean_reference,
+    fine_reference,
+    merge_owner_reference,
+    peg_reference,
+    put_rows_reference,
+    revolutions_step_reference,
+)
 
 from crankpress.acquire.sim.testbed import SimTestBed
-from crankpress.process.cycles import _column_mean, _peg_kernel, column_mean_reference, peg_reference
+from crankpress.process.cycle_store import _column_mean
 from crankpress.process.edges import EdgeState, edges_step
+from crankpress.process.pegging import _peg_kernel
 from crankpress.process.pressure import (
     PressureConfig,
     PressureInputError,
@@ -21,7 +30,7 @@ from crankpress.process.pressure import (
     pressure_init,
     pressure_step,
 )
-from crankpress.process.revolutions import RevolutionState, revolutions_step, revolutions_step_reference
+from crankpress.process.revolutions import RevolutionState, revolutions_step
 from crankpress.recording.blocks import AnalogBlock, AnalogChannel, CounterBlock
 
 
@@ -154,7 +163,7 @@ def test_peg_kernel_local_angles():
 
 
 def test_fine_kernel_matches_numpy_reference():
-    from crankpress.process.pressure import _fine_kernel, fine_reference
+    from crankpress.process.pressure import _fine_kernel
     rng = np.random.default_rng(10)
     # nodes: 3 revolutions of slightly irregular marks at ~1000 rpm; samples at 100 kS/s
     th = np.arange(0, 1080, 1.0) + rng.uniform(-0.02, 0.02, 1080)
@@ -186,7 +195,7 @@ def test_fine_kernel_matches_numpy_reference():
 
 
 def test_put_rows_matches_numpy():
-    from crankpress.process.cycles import _put_rows, put_rows_reference
+    from crankpress.process.cycle_store import _put_rows
     rng = np.random.default_rng(11)
     vals, t = rng.standard_normal((37, 4)), rng.standard_normal(37)
     for gap in (0, 5):
@@ -221,7 +230,7 @@ def test_grid_times_and_differences_match_numpy(n_tail):
 
 
 def test_merge_owner_matches_numpy():
-    from crankpress.process.cycles import _merge_owner, merge_owner_reference
+    from crankpress.process.merging import _merge_owner
     rng = np.random.default_rng(14)
     for k, step in ((0, 1.0), (57, 1.0), (3, 0.5)):
         theta = 720.0 * k - 120.0 + np.arange(int(720 / step)) * step
@@ -233,7 +242,7 @@ def test_merge_owner_matches_numpy():
         np.testing.assert_array_equal(owner, ro)
         np.testing.assert_array_equal(p, rp)
         assert set(owner) == {0, 1, 2}
-    from crankpress.process.cycles import _merge_owner_rows  # many windows in one call
+    from crankpress.process.merging import _merge_owner_rows  # many windows in one call
     theta = 720.0 * np.arange(3)[:, None] - 120.0 + np.arange(720)[None, :]
     p_cyl = rng.standard_normal((3, 720, 3))
     owner, p = np.empty((3, 720), np.int64), np.empty((3, 720))
@@ -246,20 +255,20 @@ def test_merge_owner_matches_numpy():
 
 def test_cycles_buffer_appends_keep_earlier_states_unchanged():
     """The shared append-only store: branching from an old state never alters another state."""
-    from crankpress.process.cycles import _Buf, _put
+    from crankpress.process.cycle_store import GridBuffer, put_trace
     from crankpress.process.pressure import AngleTrace
     rng = np.random.default_rng(15)
 
     def trace(first, n):
         return AngleTrace(first, 0.1, rng.standard_normal(n), rng.standard_normal((n, 4)), ("a", "b", "c", "m"))
 
-    b0 = _put(_Buf(0.1), trace(0, 100))
-    b1 = _put(b0, trace(100, 50))  # in place
+    b0 = put_trace(GridBuffer(0.1), trace(0, 100))
+    b1 = put_trace(b0, trace(100, 50))  # in place
     v1 = b1.values.copy()
-    b2 = _put(b0, trace(103, 20))  # branch from b0 (with a gap): must not overwrite b1's rows
+    b2 = put_trace(b0, trace(103, 20))  # branch from b0 (with a gap): must not overwrite b1's rows
     np.testing.assert_array_equal(b1.values, v1)
     assert b2.end == 123 and np.isnan(b2.values[100:103]).all()
-    b3 = _put(b1, trace(150, 10_000))  # grows into a new store
+    b3 = put_trace(b1, trace(150, 10_000))  # grows into a new store
     np.testing.assert_array_equal(b3.values[:150], v1)
     np.testing.assert_array_equal(b1.values, v1)
     assert b0.length == 100 and b1.length == 150
@@ -270,7 +279,7 @@ def test_mod720_is_the_float_modulo_bit_for_bit():
     across and beyond its fast range, at the range edges and for signed zeros."""
     import numba
 
-    from crankpress.process.cycles import _mod720
+    from crankpress.process.merging import _mod720
 
     @numba.njit
     def numba_mod(x, out):

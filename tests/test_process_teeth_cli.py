@@ -24,6 +24,31 @@ def test_can_log_processes_to_tooth_kinematics(tmp_path, capsys):
     assert abs(omega.mean() / (1500 * 2 * np.pi / 60) - 1) < 0.005  # the ECU's engine ran at 1500 rpm
     assert rec.metadata["provenance"]["frame"].startswith("wheel")
     assert main(["process", str(tmp_path / "v.mcap"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 2  # no overwrite
+    _check_tooth_chain_equals_file(tmp_path / "v.mcap", kin)
+
+
+def _check_tooth_chain_equals_file(raw_path, kin_file):
+    """The tooth configuration of the one chain, pulled (`run`) and pushed (`LivePipeline`),
+    in the raw 0.1 s blocks, gives the file's Kinematics bit for bit (wheel frame)."""
+    from crankpress.process.pipeline import LivePipeline, PipelineConfig, recording_kind, run
+    from crankpress.recording.blocks import Kinematics
+
+    raw = open_recording(raw_path)
+    assert recording_kind(t.topic for t in raw.topics()) == "teeth"
+    blocks = [b for _, _, b in raw.iter_messages([t.topic for t in raw.topics() if t.topic.startswith("/raw/teeth/")])]
+    pulled = [d for d in run(blocks, PipelineConfig(kind="teeth")) if isinstance(d, Kinematics)]
+    pushed = []
+    live = LivePipeline(PipelineConfig(kind="teeth"), sinks=[pushed.append])
+    for b in blocks:
+        live(b)
+    live.finish()
+    assert live.counts["Kinematics"] == len(kin_file) > 3
+    for got in (pulled, [d for d in pushed if isinstance(d, Kinematics)]):
+        assert len(got) == len(kin_file)
+        for a, b in zip(got, kin_file):
+            assert a.frame_offset_deg == b.frame_offset_deg == 0.0 and a.first_index == b.first_index
+            assert a.omega_rad_s.tobytes() == b.omega_rad_s.tobytes()
+            assert a.alpha_rad_s2.tobytes() == b.alpha_rad_s2.tobytes()
 
 
 def test_calibrate_learns_tooth_angles_from_a_tooth_coast_down(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from crankpress.acquire import blocks as B  # noqa: E402
+from crankpress.recording import blocks as B  # noqa: E402
 from crankpress.viz import paths as P  # noqa: E402
 from crankpress.viz.blueprint import build_blueprint, series_style  # noqa: E402
 from crankpress.viz.log_blocks import BlockLogger, log_provenance, provenance_markdown  # noqa: E402

@@ -38,12 +38,13 @@ def test_view_writes_raw_topics(recording, tmp_path, capsys):
     assert {"/raw/encoder/deg/period_ticks", "/raw/encoder/rev/period_ticks", "/raw/adc/p_man_bar",
             "/testbed/setpoint/speed_rpm", "/provenance"} <= paths
     assert not any(p.startswith("/truth") for p in paths)
-    from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    from crankpress.process import pipeline
     from crankpress.recording.blocks import Kinematics
 
     rec = open_recording(recording)
     raw = (b for t, _, b in rec.iter_messages() if not t.startswith("/truth"))
-    kin = [b for b in process_blocks_live(raw, PipelineConfig.from_metadata(rec.metadata)) if isinstance(b, Kinematics)]
+    derived = pipeline.run(raw, pipeline.PipelineConfig.from_metadata(rec.metadata))
+    kin = [b for b in derived if isinstance(b, Kinematics)]
     logged = [v[0] for c in RrdReader(out).stream() if c.entity_path == "/kinematics/omega_rad_s" and not c.is_static
               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
     np.testing.assert_array_equal(logged, np.concatenate([b.omega_rad_s for b in kin]))
@@ -80,7 +81,7 @@ def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
     record(bed, src, progress=False)
     assert "trigger_angle_deg" not in open_recording(src).metadata
     # a file holding raw and derived topics (the phase then comes from its derived kinematics)
-    from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    from crankpress.process import pipeline
     from crankpress.recording.recorder import Recorder
     rec = open_recording(src)
     raw = [b for _, _, b in rec.iter_messages()]
@@ -88,7 +89,7 @@ def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
     with Recorder(both, rec.metadata, {}) as out:
         for b in raw:
             out.write(b)
-        for d in process_blocks_live(iter(raw), PipelineConfig.from_metadata(rec.metadata)):
+        for d in pipeline.run(iter(raw), pipeline.PipelineConfig.from_metadata(rec.metadata)):
             out.write(d)
 
     def first_raw_angle(rrd):
@@ -103,3 +104,49 @@ def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
         out = tmp_path / (path.stem + ".rrd")
         assert main(["view", str(path), "-o", str(out), "--adc-stride", "50"]) == 0
         assert first_raw_angle(out) == 361  # the first period ends at edge 1 after the trigger
+
+
+def _logged(rrd, path: str) -> dict:
+    """Scalars and timeline columns of the temporal rows at ``path`` of a .rrd, over all its chunks."""
+    cols = {}
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path == path and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            cols.setdefault("values", []).extend(v[0] for v in batch.column("Scalars:scalars").to_pylist())
+            for name in ("crank_angle", "cycle"):
+                if name in batch.schema.names:
+                    cols.setdefault(name, []).extend(batch.column(name).to_pylist())
+    return cols
+
+
+def test_view_model_logs_the_reconstruction_of_the_derived_blocks(tmp_path):
+    """`view --model`: the model's reconstruction of the file's derived blocks (a processed
+    file) or of the pipeline's (a raw file) goes to /model/..., on the recording's cycles."""
+    from crankpress.model.predict import reconstruct
+    from crankpress.process import pipeline
+    from crankpress.viz import paths as P
+
+    raw = tmp_path / "run.mcap"
+    record(SimTestBed(cycles=16, seed=5), raw, progress=False)
+    processed = tmp_path / "p.mcap"
+    assert main(["process", str(raw), "-o", str(processed), "-q"]) == 0
+    model = tmp_path / "m"
+    assert main(["train", str(processed), "-o", str(model), "--epochs", "2", "--train-cycles", "4",
+                 "--val-cycles", "4", "--gap", "0", "--hidden", "3", "--no-baselines", "-q"]) == 0
+    model = model.with_suffix(".json")
+    rec = open_recording(raw)
+    from_raw = list(pipeline.run((b for t, _, b in rec.iter_messages() if t.startswith("/raw/")),
+                                 pipeline.PipelineConfig.from_metadata(rec.metadata)))
+    from_file = [b for _, _, b in open_recording(processed).iter_messages()]
+    for path, derived in ((processed, from_file), (raw, from_raw)):
+        out = tmp_path / (path.stem + ".rrd")
+        assert main(["view", str(path), "--model", str(model), "-o", str(out), "--adc-stride", "50"]) == 0
+        want = reconstruct(model, derived)
+        assert len(want["cycles"]) >= 10
+        predicted = _logged(out, P.MODEL_PREDICTED)
+        np.testing.assert_array_equal(predicted["values"], want["predicted_bar"].ravel())
+        assert predicted["cycle"] == np.repeat(want["cycles"], want["predicted_bar"].shape[1]).tolist()
+        np.testing.assert_array_equal(_logged(out, P.MODEL_TARGET)["values"], want["target_bar"].ravel())
+        errors = _logged(out, P.MODEL_ERROR_PMAX)
+        np.testing.assert_array_equal(errors["values"], want["pmax_err_pct"])
+        assert errors["crank_angle"] == (720 * want["cycles"]).tolist()

@@ -27,8 +27,8 @@ rr = pytest.importorskip("rerun")
 import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
-from crankpress.acquire import blocks as B  # noqa: E402
 from crankpress.cli import main  # noqa: E402
+from crankpress.recording import blocks as B  # noqa: E402
 from crankpress.recording.reader import open_recording  # noqa: E402
 from crankpress.viz import paths as P  # noqa: E402
 from crankpress.viz.blueprint import build_blueprint  # noqa: E402
@@ -195,11 +195,11 @@ def test_blueprint_options_reach_the_views(tmp_path, strict_rerun):
 def golden_expected():
     """What `crankpress view` of the golden recording must log, from the recording and an
     independent run of the pipeline (raw recording: view runs it too)."""
-    from crankpress.process.pipeline import PipelineConfig, process_blocks_live
+    from crankpress.process import pipeline
 
     rec = open_recording(GOLDEN)
     raw = [b for t, _, b in rec.iter_messages() if not t.startswith("/truth/")]
-    derived = list(process_blocks_live(iter(raw), PipelineConfig.from_metadata(rec.metadata)))
+    derived = list(pipeline.run(iter(raw), pipeline.PipelineConfig.from_metadata(rec.metadata)))
     adc = [b for b in raw if isinstance(b, B.AnalogBlock)]
     kin = [b for b in derived if isinstance(b, B.Kinematics)]
     metrics = [b for b in derived if isinstance(b, B.CycleMetrics) and b.source == "measured"]

@@ -1,8 +1,8 @@
 """Log the model's training curves and reconstructions from plain numpy arrays.
 
-The trainer calls these with its own arrays; nothing here knows about the model.
-Live training logs one epoch at a time with :func:`log_epoch` (an epoch takes seconds,
-so one row per call is cheap); a finished run is logged whole with :func:`log_training`.
+The front door calls these with the trainer's and the model's own arrays; nothing here
+knows about the model. A finished run is logged whole with :func:`log_training`, a
+reconstruction with :func:`log_reconstruction`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def _vector(name: str, x, n: int | None = None) -> np.ndarray:
 
 
 def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch: int, *,
-                 metric: str = "mse", styler: Styler | None = None) -> None:
+                 metric: str = "mse") -> None:
     """Training curves on the ``epoch`` timeline, with the chosen epoch marked.
 
     Parameters
@@ -40,8 +40,6 @@ def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch
         The epoch whose weights were kept; must be one of ``epochs``.
     metric : str
         Name of the error, part of the paths ``/training/train_<metric>``, ``/training/val_<metric>``.
-    styler : Styler, optional
-        Reuse the caller's (so each path's style is logged once).
 
     Logs ``/training/train_<metric>``, ``/training/val_<metric>`` (lines) and
     ``/training/best_epoch`` (one point: the validation error at the best epoch).
@@ -54,7 +52,7 @@ def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch
     hit = np.flatnonzero(ep == best_epoch)
     if hit.size == 0:
         raise ValueError(f"best_epoch {best_epoch} is not one of the epochs {ep.min()}..{ep.max()}")
-    style = styler or Styler(rec)
+    style = Styler(rec)
     for split, values in (("train", train), ("val", val)):
         path = P.training_curve(split, metric)
         style(path)
@@ -63,24 +61,8 @@ def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch
     send_scalars(rec, P.TRAINING_BEST, val[hit[:1]], epoch=ep[hit[:1]])
 
 
-def log_epoch(rec: rr.RecordingStream, epoch: int, train_err: float, val_err: float, *,
-              metric: str = "mse", styler: Styler | None = None) -> None:
-    """One epoch of the training curves, while training runs (same paths as :func:`log_training`)."""
-    style = styler or Styler(rec)
-    for split, value in (("train", train_err), ("val", val_err)):
-        path = P.training_curve(split, metric)
-        style(path)
-        send_scalars(rec, path, [value], epoch=[int(epoch)])
-
-
-def log_best_epoch(rec: rr.RecordingStream, epoch: int, val_err: float) -> None:
-    """Mark the chosen epoch (when training ends after live :func:`log_epoch` calls)."""
-    Styler(rec)(P.TRAINING_BEST)
-    send_scalars(rec, P.TRAINING_BEST, [val_err], epoch=[int(epoch)])
-
-
 def log_reconstruction(rec: rr.RecordingStream, theta_deg, target_bar, predicted_bar, pmax_err_pct,
-                       angle_err_deg, *, cycles=None, styler: Styler | None = None) -> None:
+                       angle_err_deg, *, cycles=None) -> None:
     """Target against reconstructed pressure per cycle, and every cycle's errors.
 
     Parameters
@@ -121,7 +103,7 @@ def log_reconstruction(rec: rr.RecordingStream, theta_deg, target_bar, predicted
         target, predicted = target[:, keep], predicted[:, keep]
     angle = (cyc[:, None] * CYCLE_DEG + local[None, :]).ravel()
     cycle_col = np.repeat(cyc, local.shape[0])
-    style = styler or Styler(rec)
+    style = Styler(rec)
     for path, values in ((P.MODEL_TARGET, target), (P.MODEL_PREDICTED, predicted)):
         style(path)
         send_scalars(rec, path, values.ravel(), crank_angle=angle, cycle=cycle_col)

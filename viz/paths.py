@@ -15,7 +15,6 @@ CRANK_ANGLE = "crank_angle"
 CYCLE = "cycle"
 #: Training epoch (sequence).
 EPOCH = "epoch"
-TIMELINES = (TIME, CRANK_ANGLE, CYCLE, EPOCH)
 
 # -- raw topics (as acquired) -------------------------------------------------------
 RAW_ENCODER = "/raw/encoder"

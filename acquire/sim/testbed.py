@@ -15,16 +15,19 @@ the same seed and configuration give identical blocks, bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
 from crankpress.acquire.sim import combustion as cb
 from crankpress.acquire.sim import dynamics as dyn
 from crankpress.acquire.sim import sensors as sn
-from crankpress.acquire.sim.config import SimConfig
-from crankpress.acquire.sources import Source, SourceError
+from crankpress.acquire.sim.config import AdcConfig, SimConfig, SimConfigError
+from crankpress.acquire.sources import Option, Source, SourceError
 from crankpress.conventions import rpm_to_rad_s
 from crankpress.recording.blocks import (
     AnalogBlock,
@@ -37,6 +40,11 @@ from crankpress.recording.blocks import (
     TruthKinematics,
     TruthPressure,
 )
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 __all__ = ["SimTestBed"]
 
@@ -63,6 +71,34 @@ class SimTestBed(Source):
     """
 
     name = "sim"
+    description = "the simulated test bed (engine or encoder coast-down rig), ground truth under /truth/"
+    options = (
+        Option("--rpm", float, "speed set point, rpm (default 1000)", 1000.0),
+        Option("--load", float, "brake torque set point, Nm (default 10)", 10.0),
+        Option("--cycles", int, "engine cycles (720 deg) to record (default 400)", 400),
+        Option("--seed", int, "simulator seed; the same seed gives the same file (default 0)", 0),
+        Option("--coast-down", bool, "record the encoder coast-down rig instead of the engine", False),
+        Option("--config", Path, "simulator parameters (TOML; see `crankpress sim-config`)"),
+        Option("--sample-rate", float, f"ADC sample rate per channel, S/s (default: the --config file's, else "
+                                       f"{AdcConfig.sample_rate_hz:g}; max 2.5e6)"),
+    )
+    metadata_sections = ("engine", "sensors", "test_point", "simulator", "seed", "trigger_angle_deg")
+
+    @classmethod
+    def from_options(cls, *, rpm=1000.0, load=10.0, cycles=400, seed=0, coast_down=False, config=None,
+                     sample_rate=None) -> SimTestBed:
+        """The test bed from its :attr:`options`: ``config`` a TOML file (``crankpress sim-config``)."""
+        cfg = SimConfig() if config is None else _read_config(Path(config))
+        if sample_rate:
+            cfg = cfg.replace(adc=dataclasses.replace(cfg.adc, sample_rate_hz=sample_rate))
+        mode = "coast_down" if coast_down else "test_point"
+        return cls(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed, mode=mode)
+
+    @classmethod
+    def recording_stem(cls, *, rpm=1000.0, load=10.0, seed=0, coast_down=False, **options) -> str:
+        if coast_down:
+            return f"coastdown_seed{seed}"
+        return f"sim_{rpm:g}rpm_{load:g}Nm_seed{seed}"
 
     def __init__(self, config: SimConfig | None = None, *, speed_rpm: float = 1000.0,
                  load_nm: float = 10.0, cycles: int = 400, seed: int = 0,
@@ -492,3 +528,20 @@ class SimTestBed(Source):
                 counts[key] = j1
             out.sort(key=lambda blk: blk.time_s)
             yield from out
+
+
+def _read_config(path: Path) -> SimConfig:
+    """A simulator configuration file; unreadable, non-TOML or empty files are SourceErrors naming it."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+        if not data:
+            raise SourceError(f"{path}: the simulator configuration is empty; "
+                              "`crankpress sim-config -o FILE` writes a complete one")
+        return SimConfig.from_dict(data, origin=str(path))
+    except FileNotFoundError:
+        raise SourceError(f"{path}: no such file") from None
+    except SimConfigError as exc:  # names the file and the key already
+        raise SourceError(str(exc)) from exc
+    except (OSError, ValueError) as exc:  # TOMLDecodeError and UnicodeDecodeError are ValueErrors
+        raise SourceError(f"{path}: cannot read the simulator configuration: {exc}") from exc

@@ -5,39 +5,77 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 DEFAULT_DIR = Path("recordings")
 
 
+def _live_sources() -> dict:
+    """Registered sources ``record --source`` offers (those that import no files), name -> class."""
+    from ..acquire.sources import available_sources
+
+    return {n: c for n, c in available_sources().items() if not c.suffixes}
+
+
+def _file_sources() -> dict:
+    """Registered sources ``import FILE`` chooses from by suffix, name -> class."""
+    from ..acquire.sources import available_sources
+
+    return {n: c for n, c in available_sources().items() if c.suffixes}
+
+
+def _add_source_options(parser, classes, title) -> None:
+    """The declared options of every source class, one argument group per source.
+
+    An option several sources declare alike (the CAN layout, ``--duration``) is added
+    once, in the group of the first; later groups name it. An option argparse refuses
+    (a plug-in source reusing a command's own flag) is left out with a warning.
+    """
+    from ..acquire.sources import SourceWarning
+
+    seen = set()
+    for cls in classes:
+        shared = [o.flag for o in cls.options if o.flag in seen]
+        group = parser.add_argument_group(title(cls), f"also takes {', '.join(shared)}" if shared else None)
+        for o in cls.options:
+            if o.flag in seen:
+                continue
+            kwargs = {"dest": o.keyword, "help": o.help.replace("%", "%%")}
+            if o.type is bool:
+                kwargs["action"] = "store_true"
+            else:
+                kwargs.update(type=o.type, default=o.default, metavar=o.flag.lstrip("-").replace("-", "_").upper())
+            try:
+                group.add_argument(o.flag, **kwargs)
+            except argparse.ArgumentError as exc:
+                warnings.warn(f"source {cls.name!r}: option {o.flag} left out: {exc}", SourceWarning, stacklevel=2)
+            seen.add(o.flag)
+
+
+def _option_values(cls, args) -> dict:
+    """Keyword arguments of ``cls.from_options`` from the parsed command line."""
+    return {o.keyword: getattr(args, o.keyword, o.default) for o in cls.options}
+
+
+def _record_class(args):
+    """The class of ``record --source NAME`` (a SourceError for unknown and file sources)."""
+    from ..acquire.sources import SourceError, available_sources, source_class
+
+    cls = available_sources().get(args.source) or source_class(args.source)
+    if cls.suffixes:
+        raise SourceError(f"source {args.source!r} reads {', '.join(cls.suffixes)} files; "
+                          "bring them in with `crankpress import FILE -o OUT.mcap`")
+    return cls
+
+
 def _default_output(args) -> Path:
-    if args.source != "sim":
-        return DEFAULT_DIR / f"{args.source}_{args.channel or 'run'}.mcap"
-    if args.coast_down:
-        name = f"coastdown_seed{args.seed}.mcap"
-    else:
-        name = f"sim_{args.rpm:g}rpm_{args.load:g}Nm_seed{args.seed}.mcap"
-    return DEFAULT_DIR / name
-
-
-def add_layout_arguments(p) -> None:
-    """The CAN tooth-stream options shared by ``record --source can`` and ``import``."""
-    from ..acquire.can_frames import FrameLayout
-
-    g = p.add_argument_group("CAN tooth stream (--source can, CAN log import)")
-    g.add_argument("--tooth-id", type=lambda s: int(s, 0), default=FrameLayout.tooth_id,
-                   help=f"identifier of the tooth frames (default 0x{FrameLayout.tooth_id:X})")
-    g.add_argument("--status-id", type=lambda s: int(s, 0), default=FrameLayout.status_id,
-                   help=f"identifier of the status frame (default 0x{FrameLayout.status_id:X})")
-    g.add_argument("--extended-id", action="store_true", help="the stream uses 29-bit identifiers")
-    g.add_argument("--fd", action="store_true", help="CAN FD variant of the layout (64-byte tooth frames)")
-    g.add_argument("--timer-hz", type=float, help="device timer frequency, Hz (default: from the status frame)")
-    g.add_argument("--wheel", default=FrameLayout.channel, help="wheel name in the recording (default %(default)s)")
+    cls = _record_class(args)
+    return DEFAULT_DIR / f"{cls.recording_stem(**_option_values(cls, args))}.mcap"
 
 
 def add_record(sub) -> None:
-    from ..acquire.sim.config import AdcConfig
-
+    live = _live_sources()
     p = sub.add_parser(
         "record",
         help="record a test point (or a coast-down) into an MCAP file",
@@ -55,29 +93,12 @@ def add_record(sub) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--source", default="sim", help="acquisition source (default: sim, the simulated test bed)")
-    p.add_argument("--rpm", type=float, default=1000.0, help="speed set point, rpm (default 1000)")
-    p.add_argument("--load", type=float, default=10.0, help="brake torque set point, Nm (default 10)")
-    p.add_argument("--cycles", type=int, default=400, help="engine cycles (720 deg) to record (default 400)")
-    p.add_argument("--seed", type=int, default=0, help="simulator seed; the same seed gives the same file (default 0)")
-    p.add_argument("--coast-down", action="store_true", help="record the encoder coast-down rig instead of the engine")
-    p.add_argument("--config", type=Path, help="simulator parameters (TOML; see `crankpress sim-config`)")
-    p.add_argument("--sample-rate", type=float,
-                   help=f"ADC sample rate per channel, S/s (default: the --config file's, else "
-                        f"{AdcConfig.sample_rate_hz:g}; max 2.5e6)")
+    p.add_argument("--source", default="sim",
+                   help=f"acquisition source: {', '.join(live)} (default: sim, the simulated test bed)")
     p.add_argument("-o", "--output", type=Path, help="output .mcap (default: recordings/<test point>.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    g = p.add_argument_group("live hardware sources (--source can | nidaqmx)")
-    g.add_argument("--interface", help="python-can interface: socketcan, pcan, vector, kvaser, virtual ...")
-    g.add_argument("--channel", help="python-can channel, e.g. can0, PCAN_USBBUS1, 0")
-    g.add_argument("--bitrate", type=int, help="CAN bit rate, bit/s (where the interface sets it)")
-    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s")
-    g.add_argument("--duration", type=float, help="stop after this much recorded time, s (default: until idle)")
-    g.add_argument("--idle-timeout", type=float, default=2.0,
-                   help="stop when no frame arrived for this long, s (default 2)")
-    g.add_argument("--daq-config", type=Path, help="NI-DAQmx task configuration (TOML, docs/importing.md)")
-    add_layout_arguments(p)
+    _add_source_options(p, live.values(), lambda cls: f"--source {cls.name}: {cls.description}")
     g = p.add_argument_group("live processing")
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
@@ -90,38 +111,21 @@ def add_record(sub) -> None:
 
 
 def _make_source(args):
-    from ..acquire.sources import source_class
-
-    cls = source_class(args.source)
-    if args.source != "sim":  # hardware and file sources build themselves from the options
-        return cls.from_args(args)
-    from ..acquire.sim.config import SimConfig
-
-    config = SimConfig.from_toml(args.config) if args.config else SimConfig()
-    if args.sample_rate:
-        import dataclasses
-
-        config = config.replace(adc=dataclasses.replace(config.adc, sample_rate_hz=args.sample_rate))
-    mode = "coast_down" if args.coast_down else "test_point"
-    return cls(config, speed_rpm=args.rpm, load_nm=args.load, cycles=args.cycles, seed=args.seed, mode=mode)
+    cls = _record_class(args)
+    return cls.from_options(**_option_values(cls, args))
 
 
 def _live_processing(args, source, out, viewer_listeners):
     """The pipeline as a listener writing a derived recording beside the raw one."""
     from ..process.calibration import EncoderCalibration
-    from ..process.live import LivePipeline
-    from ..process.pipeline import PipelineConfig
-    from ..recording.recorder import Recorder
+    from ..process.derived import open_derived
+    from ..process.pipeline import LivePipeline, PipelineConfig
 
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     meta = source.metadata()
     config = PipelineConfig.from_metadata(meta, calibration=cal)
-    derived_path = out.with_name(out.stem + "_processed.mcap")
-    keep = {k: v for k, v in meta.items() if k in ("engine", "sensors", "test_point", "simulator", "seed")}
-    keep["provenance"] = {"source_recording": out.name, "live": True,
-                          "encoder_calibration": cal.source if cal else "none (nominal 1 deg marks)"}
-    attachments = [("encoder.json", "application/json", cal.to_json().encode())] if cal else []
-    derived = Recorder(derived_path, keep, attachments, overwrite=args.overwrite)
+    derived = open_derived(out.with_name(out.stem + "_processed.mcap"), config, source_metadata=meta,
+                           source_name=out.name, overwrite=args.overwrite)
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
@@ -178,6 +182,7 @@ def _print_stream_counts(source) -> None:
 
 
 def add_import(sub) -> None:
+    readers = _file_sources()
     p = sub.add_parser(
         "import",
         help="import a TDMS, CSV or CAN log (.blf .asc .log .trc) file into an MCAP recording",
@@ -196,33 +201,20 @@ def add_import(sub) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("file", type=Path, help="input: .tdms, .csv, .blf, .asc, .log (candump) or .trc")
+    p.add_argument("file", type=Path, help="input, read by the source of its suffix: "
+                   + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     p.add_argument("-o", "--output", type=Path, required=True, help="output .mcap")
-    p.add_argument("--map", type=Path, help="mapping file (TOML) for .tdms and .csv inputs")
-    p.add_argument("--bus-channel", default="can0", help="bus name for the raw CAN topic (default can0)")
-    p.add_argument("--block-s", type=float, default=0.1, help="data per block for TDMS/CSV, s (default 0.1)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    add_layout_arguments(p)
+    _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
     p.set_defaults(func=run_import)
 
 
 def _import_source(args):
-    from ..acquire.can_import import CAN_LOG_SUFFIXES, CanLogSource
-    from ..acquire.can_source import layout_from_args
-    from ..acquire.sources import SourceError, source_class
+    from ..acquire.sources import source_for_file
 
-    suffix = args.file.suffix.lower()
-    if suffix in (".tdms", ".csv"):
-        if args.map is None:
-            raise SourceError(f"importing {suffix} needs --map MAP.toml (docs/importing.md)")
-        cls = source_class("tdms" if suffix == ".tdms" else "csv")
-        return cls(args.file, args.map, block_s=args.block_s)
-    if suffix in CAN_LOG_SUFFIXES:
-        return CanLogSource(args.file, layout=layout_from_args(args), bus_channel=args.bus_channel,
-                            timer_hz=args.timer_hz)
-    raise SourceError(f"{args.file}: unknown input type {suffix!r}; import reads .tdms, .csv, "
-                      + ", ".join(CAN_LOG_SUFFIXES))
+    cls = source_for_file(args.file)
+    return cls.from_options(args.file, **_option_values(cls, args))
 
 
 def run_import(args) -> int:

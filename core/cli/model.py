@@ -142,7 +142,7 @@ def show_training(args, bundle, cs, index, name: str) -> None:
 
     from .viewer import open_job_viewer
 
-    viewer = open_job_viewer(args, name, model=True, training=True)
+    viewer = open_job_viewer(args, name, model=True, training=True, timeline="epoch")
     if viewer is None:
         return
     from ..model.predict import reconstruction_arrays

@@ -105,26 +105,27 @@ def add_process(sub) -> None:
 
 
 def run_process(args) -> int:
-    from ..process.calibration import EncoderCalibration
     from ..process.offline import format_summary, process_recording
-
-    out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    from ..process.pipeline import recording_kind
     from ..recording.reader import open_recording
 
-    topics = [t.topic for t in open_recording(args.file).topics()]
-    if not any(t.startswith("/raw/encoder/") for t in topics) and any(t.startswith("/raw/teeth/") for t in topics):
-        from ..process.offline import process_tooth_recording
+    out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    try:
+        kind = recording_kind(t.topic for t in open_recording(args.file).topics())
+    except ValueError as e:
+        raise ValueError(f"{args.file}: {e}") from None
+    if kind == "teeth":
         from ..process.tooth_calibration import ToothCalibration
 
-        tcal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
-        if tcal is None:
+        cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
+        if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-        summary = process_tooth_recording(args.file, out, calibration=tcal, overwrite=args.overwrite)
-        print(format_summary(summary))
-        return 0
-    cal = EncoderCalibration.load(args.encoder) if args.encoder else None
-    if cal is None:
-        print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
+    else:
+        from ..process.calibration import EncoderCalibration
+
+        cal = EncoderCalibration.load(args.encoder) if args.encoder else None
+        if cal is None:
+            print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)

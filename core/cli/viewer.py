@@ -8,12 +8,19 @@ Other commands take the live viewer option with::
     listen = viewer.listener(BlockLogger)      # a listener for record(..., listeners=[listen])
     ...
     viewer.close()
+
+``crankpress view`` is orchestrated here (:func:`view_recording`): the phase pre-pass and the
+processing of a raw recording (:func:`crankpress.process.pipeline.run`), the model's
+reconstruction (:func:`crankpress.model.predict.reconstruct`); viz only logs the blocks and
+arrays it is handed, so it depends on the recording format and the stages' outputs alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 VIEWER_HELP = ("live view in Rerun: spawn (a native viewer on this machine), connect [URL] "
@@ -72,6 +79,141 @@ def block_listener(viewer, **logger_options):
     return [viewer.listener(lambda rec: BlockLogger(rec, **logger_options))]
 
 
+#: How much of a raw recording the pipeline runs over, at most, to find the firing TDC for playback, s.
+PHASE_SEARCH_S = 10.0
+
+
+@dataclass
+class PlaybackSummary:
+    """What one playback logged, and what could not be done."""
+
+    blocks: int = 0
+    topics: list = field(default_factory=list)
+    processed: bool = False
+    notes: list = field(default_factory=list)
+    viewer_errors: list = field(default_factory=list)
+
+
+def _tee(blocks, listen, summary: PlaybackSummary):
+    """Yield ``blocks`` after handing each to ``listen`` (and counting it)."""
+    for block in blocks:
+        listen(block)
+        summary.blocks += 1
+        yield block
+
+
+def _file_phase_deg(recording) -> float | None:
+    """Convention-frame angle of the start trigger from the file's first derived kinematics block."""
+    for _, _, block in recording.iter_messages(["/derived/kinematics"]):
+        return float(block.frame_offset_deg)
+    return None
+
+
+def _pipeline_phase_deg(recording, process) -> float | None:
+    """Convention-frame angle of the start trigger (0 or 360 deg) as the processing finds it.
+
+    ``process(blocks)`` (the pipeline) runs over at most the first :data:`PHASE_SEARCH_S` of
+    the raw data, until its first kinematics block says where the firing TDC is (about two
+    revolutions in); ``None`` if it never does or fails. Never from the simulator's
+    ``trigger_angle_deg``: that is truth.
+    """
+    from ..recording import blocks as B
+    from ..recording.codec import RAW_PREFIX
+
+    raw = (b for t, _, b in recording.iter_messages() if t.startswith(RAW_PREFIX))
+    raw = itertools.takewhile(lambda b: getattr(b, "time_s", 0.0) <= PHASE_SEARCH_S, raw)
+    try:
+        for block in process(raw):
+            if isinstance(block, B.Kinematics):
+                return float(block.frame_offset_deg)
+    except Exception:  # the main pass reports what the pipeline cannot do
+        return None
+    return None
+
+
+def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_stride: int = 1,
+                   reprocess: bool = False, calibration=None, warn=None) -> PlaybackSummary:
+    """Log the recording at ``path`` to the viewer ``spec`` (``crankpress view``); the viewer never raises.
+
+    A file without ``/derived/...`` topics (or any file with ``reprocess=True``) goes
+    through the processing pipeline as it is logged, and the pipeline's blocks are logged
+    too; a processed file's derived topics are logged as they are. The raw encoder is put on
+    the ``crank_angle`` timeline in the frame the processing found (the file's derived
+    kinematics, or a pre-pass of the pipeline over the start of the raw data).
+
+    Parameters
+    ----------
+    path : path-like
+        A crankpress recording (.mcap).
+    spec : ViewerSpec
+        Where to log (``save`` for a .rrd file).
+    model : path-like, optional
+        A model file: its reconstruction of the derived blocks (the file's or the
+        pipeline's) is logged after the blocks.
+    include_truth : bool
+        Also log ``/truth/...`` (simulated recordings; for evaluation).
+    adc_stride : int
+        Log every n-th ADC row.
+    reprocess : bool
+        Run the pipeline even when the file has derived topics (which are then not logged).
+    calibration : EncoderCalibration, optional
+        Passed to the pipeline.
+    warn : callable, optional
+        ``warn(message)`` for viewer failures (default: stderr).
+    """
+    from ..recording import blocks as B
+    from ..recording.codec import DERIVED_PREFIX, TRUTH_PREFIX
+    from ..recording.reader import open_recording
+    from ..viz.blueprint import build_blueprint
+    from ..viz.log_blocks import BlockLogger, log_provenance, provenance_markdown
+    from ..viz.stream import open_viewer
+
+    path = Path(path)
+    recording = open_recording(path)
+    topics = [t.topic for t in recording.topics()]
+    has_derived = any(t.startswith(DERIVED_PREFIX) for t in topics)
+    run_pipeline = reprocess or not has_derived
+    wanted = [t for t in topics if (include_truth or not t.startswith(TRUTH_PREFIX))
+              and not (run_pipeline and t.startswith(DERIVED_PREFIX))]
+    summary = PlaybackSummary(topics=wanted, processed=run_pipeline)
+    if run_pipeline:
+        from ..process import pipeline
+
+        config = pipeline.PipelineConfig.from_metadata(recording.metadata, calibration=calibration)
+        trigger_deg = _pipeline_phase_deg(recording, lambda raw: pipeline.run(raw, config=config))
+    else:
+        trigger_deg = _file_phase_deg(recording)
+    if trigger_deg is None:
+        trigger_deg = 0.0
+        summary.notes.append("firing TDC unknown (no derived kinematics): the raw encoder's crank angle "
+                             "is in the trigger frame (0 = the start trigger)")
+    extra = {"processing": "crankpress pipeline (this run)" if run_pipeline else "derived topics of the file"}
+    if model is not None:
+        extra["model"] = str(model)
+    if calibration is not None:
+        extra["encoder calibration"] = getattr(calibration, "source", "given")
+    bp = build_blueprint(model=model is not None, training=False, raw=True)
+    viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
+    with viewer:
+        listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
+                                                         trigger_angle_deg=trigger_deg))
+        viewer.call(log_provenance, provenance_markdown(recording.metadata, source=str(path), extra=extra))
+        blocks = _tee((b for _, _, b in recording.iter_messages(wanted)), listen, summary)
+        if run_pipeline:  # each raw block is logged as the pipeline takes it, each derived one as it is made
+            derived = list(pipeline.run(blocks, config=config, listeners=[listen]))
+        else:  # every block is logged by the tee; the file's derived ones are kept for the model
+            keep = (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics) if model is not None else ()
+            derived = [b for b in blocks if isinstance(b, keep)]
+        if model is not None:
+            from ..model.predict import reconstruct
+            from ..viz.log_model import log_reconstruction
+
+            viewer.call(log_reconstruction, **reconstruct(model, derived))
+    summary.viewer_errors = list(viewer.errors)
+    summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
+    return summary
+
+
 def add_view(sub) -> None:
     p = sub.add_parser(
         "view",
@@ -81,7 +223,7 @@ def add_view(sub) -> None:
             "acceleration against crank angle, the cylinder pressures and the merged trace, "
             "per-cycle Pmax, the raw encoder and ADC channels, and the test point with the "
             "run's provenance. Derived topics of a processed file are shown as they are; a "
-            "raw recording is run through the processing pipeline (once that stage exists). "
+            "raw recording is run through the processing pipeline. "
             "With -o the view is written to a .rrd file (open it with `rerun FILE.rrd`); "
             "otherwise a native viewer is spawned, listening on 127.0.0.1 only."
         ),
@@ -105,7 +247,6 @@ def add_view(sub) -> None:
 
 
 def run_view(args) -> int:
-    from ..viz.playback import view_recording
     from ..viz.stream import ViewerSpec
 
     if args.output is not None:

@@ -1,18 +1,21 @@
-"""Training data on the 1 deg grid: merging, synthesised acceleration, cycle cutting.
+"""Model training data straight from the simulator's truth, for tests and bench/bench_model.py.
 
-Array-only helpers (docs/method.md sections 4 and 5) plus :func:`sim_dataset`, a development
-helper that runs the simulated test bed and returns plain arrays (the simulator is
-imported lazily; nothing else in the model stage knows about it).
+Array-only helpers on the 1 deg grid (docs/method.md sections 4 and 5): merging the
+cylinders, cutting cycles, and :func:`sim_dataset`, which runs the simulated test bed and
+returns plain arrays with the acceleration synthesised from the true pressures (by
+:func:`crankpress.process.synthesis.synthesised_acceleration_rad_s2`). Not part of the
+package: the model stage never sees the simulator.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from crankpress.conventions import CYCLE_DEG, FIRING_TDC_DEG
+from crankpress.conventions import CYCLE_DEG, CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.engine import EngineGeometry
+from crankpress.process.synthesis import synthesised_acceleration_rad_s2
 
-__all__ = ["merge_cylinders", "synthesised_acceleration_rad_s2", "cut_cycles", "sim_dataset"]
+__all__ = ["merge_cylinders", "cut_cycles", "synthetic_cycles", "sim_dataset"]
 
 
 def merge_cylinders(pressure_bar, theta_deg, firing_tdc_deg=FIRING_TDC_DEG) -> np.ndarray:
@@ -32,33 +35,7 @@ def merge_cylinders(pressure_bar, theta_deg, firing_tdc_deg=FIRING_TDC_DEG) -> n
     return p[np.arange(p.shape[0]), owner]
 
 
-def synthesised_acceleration_rad_s2(pressure_bar, theta_deg, geometry: EngineGeometry | None = None,
-                                    inertia_kg_m2: float = 0.15,
-                                    crankcase_bar: float = 1.0) -> np.ndarray:
-    """``alpha = sum_c T_gas,c / I_c`` from the cylinder pressures (docs/method.md section 5).
-
-    Parameters
-    ----------
-    pressure_bar : array_like, shape (n, n_cyl)
-        Absolute cylinder pressures, bar.
-    theta_deg : array_like, shape (n,)
-        Crank angle, deg.
-    geometry : EngineGeometry, optional
-    inertia_kg_m2 : float
-        Crank-train inertia ``I_c``.
-    crankcase_bar : float
-        Crankcase pressure, bar.
-    """
-    geo = geometry or EngineGeometry()
-    p = np.asarray(pressure_bar, dtype=np.float64)
-    th = np.asarray(theta_deg, dtype=np.float64)
-    torque = np.zeros(th.shape)
-    for c, tdc in enumerate(geo.firing_tdc_deg):
-        torque += geo.gas_torque_nm(p[:, c] - crankcase_bar, th - tdc)
-    return torque / inertia_kg_m2
-
-
-def cut_cycles(theta_deg, *signals, cycle_start_deg: float = -120.0, step_deg: float = 1.0):
+def cut_cycles(theta_deg, *signals, cycle_start_deg: float = CYCLE_START_DEG, step_deg: float = 1.0):
     """Cut grid signals into whole cycles starting at ``cycle_start_deg + 720 k``.
 
     Returns
@@ -79,6 +56,34 @@ def cut_cycles(theta_deg, *signals, cycle_start_deg: float = -120.0, step_deg: f
     return float(th[i0]), out
 
 
+def synthetic_cycles(n_cycles, seed=0):
+    """Polytropic compression/expansion plus a Wiebe heat release, varying per cycle.
+
+    Returns
+    -------
+    alpha : ndarray (n_cycles, 720, 1)
+        Acceleration synthesised from the three cylinder pressures (I_c = 0.15 kg m^2).
+    d : ndarray (n_cycles, 720)
+        Merged pressure, bar; cycles from ``CYCLE_START_DEG`` on the 1 deg grid.
+    """
+    geo = EngineGeometry()
+    rng = np.random.default_rng(seed)
+    theta = CYCLE_START_DEG + np.arange(n_cycles * 720, dtype=np.float64)
+    p = np.empty((theta.size, 3))
+    for c, tdc in enumerate(geo.firing_tdc_deg):
+        local = np.mod(theta - tdc + 360.0, 720.0) - 360.0
+        k = np.floor((theta - tdc + 360.0) / 720.0).astype(int) + 1
+        gain = 1.0 + 0.08 * rng.standard_normal(n_cycles + 2)
+        vol = geo.cylinder_volume_m3(local)
+        motored = 1.0 * (geo.cylinder_volume_m3(180.0) / vol) ** 1.32
+        x = np.clip((local + 15.0) / 55.0, 0.0, None)
+        burn = (1.0 - np.exp(-5.0 * x**3)) * gain[k]
+        p[:, c] = motored * (1.0 + 1.5 * burn * (vol.min() / vol) ** 0.3)
+    d = merge_cylinders(p, theta).reshape(n_cycles, 720)
+    alpha = synthesised_acceleration_rad_s2(theta, p, geo, inertia_kg_m2=0.15).reshape(n_cycles, 720, 1)
+    return alpha, d
+
+
 def sim_dataset(speed_rpm: float = 1000.0, load_nm: float = 10.0, cycles: int = 200,
                 seed: int = 0, inertia_kg_m2: float = 0.15) -> dict:
     """Run the simulated test bed and return the model's arrays (development helper).
@@ -88,7 +93,7 @@ def sim_dataset(speed_rpm: float = 1000.0, load_nm: float = 10.0, cycles: int = 
     dict
         ``d_bar`` (n_cycles, 720) merged pressure; ``alpha_synth_rad_s2``,
         ``alpha_rad_s2``, ``omega_rad_s`` (n_cycles, 720) synthesised and simulated
-        (true) kinematics; ``theta0_deg`` (-120 + 720 k); ``pressure_bar``
+        (true) kinematics; ``theta0_deg`` (``CYCLE_START_DEG + 720 k``); ``pressure_bar``
         (n_cycles, 720, 3).
     """
     from crankpress.acquire.sim.testbed import SimTestBed
@@ -107,8 +112,8 @@ def sim_dataset(speed_rpm: float = 1000.0, load_nm: float = 10.0, cycles: int = 
     alpha = np.concatenate([b.alpha_rad_s2 for b in tk])
     if tk[0].theta0_deg != tp[0].theta0_deg or omega.size != p.shape[0]:
         raise RuntimeError("simulator truth streams are not on the same grid")
-    geo = getattr(bed, "geometry", None)
-    alpha_synth = synthesised_acceleration_rad_s2(p, th, geo, inertia_kg_m2)
+    geo = getattr(bed, "geometry", None) or EngineGeometry()
+    alpha_synth = synthesised_acceleration_rad_s2(th, p, geo, inertia_kg_m2)
     merged = merge_cylinders(p, th)
     theta0, (d, a_s, a, w, pc) = cut_cycles(th, merged, alpha_synth, alpha, omega, p)
     return {"d_bar": d, "alpha_synth_rad_s2": a_s, "alpha_rad_s2": a, "omega_rad_s": w,

@@ -1,0 +1,117 @@
+"""The one contract every pressure estimator of the model stage follows.
+
+An *estimator* reconstructs the merged cylinder pressure (bar) from crank kinematics on
+the angle grid. RAGD (:class:`crankpress.model.ragd.RagdEstimator`) and its three
+baselines (:mod:`crankpress.model.baselines`: teacher forcing, the physical inverse, the
+average cycle) all implement it, so training, evaluation, prediction and the study loop
+over estimators instead of knowing each one.
+
+Data shapes (those of :class:`crankpress.process.dataset.CycleSet`): inputs ``u`` float64
+``(n_cycles, samples_per_cycle, n_inputs)``, target and prediction ``d``, ``p`` float64
+``(n_cycles, samples_per_cycle)``; sample 0 of every cycle lies at the cycle start
+(:data:`crankpress.conventions.CYCLE_START_DEG` on the 1 deg grid) and consecutive cycles
+are one continuous record.
+
+The contract:
+
+``fit(u_train, d_train, u_val=None, d_val=None, *, progress=None) -> self``
+    Learn from training cycles; ``u_val``/``d_val`` are the held-out cycles an estimator
+    may use to choose among candidates (RAGD's best epoch), ignored by the others.
+    ``progress(epoch, train_rmse_bar, val_rmse_bar)`` is called by epoch-wise trainers.
+``predict(u) -> p_bar``
+    Whole cycles from the start of the record (zero state).
+``initial_state() -> state`` and ``predict_stream(state, u_block) -> (state, p_bar)``
+    The same reconstruction block by block, ``u_block`` of shape
+    ``(n_samples, n_inputs)``, of any length and cut anywhere (not only at cycle
+    boundaries); the state is a plain immutable value (not modified by the call).
+    Concatenating the blocks gives exactly ``predict(u).ravel()`` (tested for every
+    estimator).
+``to_dict() -> dict`` and ``from_dict(data)`` (class method)
+    Plain data: JSON types, plus float64 ndarrays for large arrays (the file layer,
+    :mod:`crankpress.model.io`, stores those in an ``.npz``, never a pickle);
+    ``from_dict`` accepts the arrays as ndarrays or as lists.
+``kind``
+    Class attribute naming the estimator type in files (``"ragd"``, ...).
+
+Example
+-------
+>>> import numpy as np
+>>> from crankpress.model.baselines import AverageCycle
+>>> d = np.array([[1.0, 3.0, 2.0], [3.0, 5.0, 4.0]])
+>>> avg = AverageCycle().fit(d[..., None], d)
+>>> avg.predict(np.zeros((1, 3, 1))).tolist()
+[[2.0, 4.0, 3.0]]
+>>> state, p = avg.predict_stream(avg.initial_state(), np.zeros((4, 1)))
+>>> p.tolist(), state
+([2.0, 4.0, 3.0, 2.0], CyclePosition(sample=1))
+>>> AverageCycle.from_dict(avg.to_dict()).mean_cycle_bar.tolist()
+[2.0, 4.0, 3.0]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Estimator", "CyclePosition", "estimator_kinds"]
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What every estimator of the model stage provides (see the module docstring)."""
+
+    kind: ClassVar[str]
+
+    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> Estimator:
+        """Learn from training cycles (validation cycles optional); returns ``self``."""
+        ...
+
+    def predict(self, u) -> np.ndarray:
+        """Pressure, bar, ``(n_cycles, samples_per_cycle)`` from ``u`` of whole cycles."""
+        ...
+
+    def initial_state(self):
+        """State at the start of a record (before its first sample)."""
+        ...
+
+    def predict_stream(self, state, u_block) -> tuple[object, np.ndarray]:
+        """``(state, u_block (n_samples, n_inputs)) -> (state, p_bar (n_samples,))``."""
+        ...
+
+    def to_dict(self) -> dict:
+        """Plain data (JSON types and float64 ndarrays)."""
+        ...
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Estimator:
+        """Inverse of :meth:`to_dict`."""
+        ...
+
+
+@dataclass(frozen=True)
+class CyclePosition:
+    """Streaming state of an estimator that depends only on the angle within the cycle.
+
+    ``sample``: index within the cycle (0 .. samples_per_cycle - 1) of the next sample.
+    """
+
+    sample: int = 0
+
+    def advance(self, n_samples: int, samples_per_cycle: int) -> tuple[CyclePosition, np.ndarray]:
+        """Index within the cycle of each of the next ``n_samples`` samples, and the state after."""
+        idx = (self.sample + np.arange(n_samples)) % samples_per_cycle
+        return CyclePosition(int((self.sample + n_samples) % samples_per_cycle)), idx
+
+
+def estimator_kinds() -> dict:
+    """``kind -> class`` of every estimator of the model stage (for loading files).
+
+    A new estimator is added here (and in :mod:`crankpress.model.baselines` or a module of
+    its own); see docs/model.md, "Adding a baseline".
+    """
+    from crankpress.model.baselines import AverageCycle, PhysicalInverse, TeacherForced
+    from crankpress.model.ragd import RagdEstimator
+
+    return {c.kind: c for c in (RagdEstimator, TeacherForced, PhysicalInverse, AverageCycle)}

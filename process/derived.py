@@ -1,0 +1,113 @@
+"""Derived recordings: the one writer of a processed MCAP file and its provenance.
+
+Every derived recording (``crankpress process`` on either path, ``crankpress record
+--process`` live) is opened by :func:`open_derived`: it carries the source's engine,
+sensor and test-point metadata, a ``provenance`` section (source file name and, for a
+finished file, its SHA-256; the calibration's source; the settings; the crankpress
+version) and the calibration table as an attachment (``encoder.json`` / ``teeth.json``).
+:func:`write_derived` writes a whole file atomically (via ``<dst>.partial``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from .. import __version__
+from ..recording.recorder import Recorder
+from .pipeline import PipelineConfig
+
+#: The frame of the tooth path's angles (a tooth wheel alone cannot tell the firing TDC).
+WHEEL_FRAME = "wheel (0 = first tooth after the gap)"
+#: Source metadata sections a derived recording keeps, by :attr:`PipelineConfig.kind`.
+KEPT_METADATA = {"encoder": ("source", "engine", "sensors", "test_point", "simulator", "seed"),
+                 "teeth": ("source", "engine", "sensors", "test_point")}
+_CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibration"}
+_NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nominal pitch)"}
+_ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json"}
+
+
+def sha256_of(path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file (hex), read in ``chunk``-byte pieces."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while data := f.read(chunk):
+            h.update(data)
+    return h.hexdigest()
+
+
+def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_name: str,
+                     source_sha256: str | None = None) -> tuple[dict, list]:
+    """Metadata and attachments of a derived recording.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        The chain's configuration (its ``kind``, ``calibration``, ``step_deg``).
+    source_metadata : dict
+        Metadata of the raw recording (or of the source being recorded).
+    source_name : str
+        File name of the raw recording.
+    source_sha256 : str, optional
+        SHA-256 of the finished raw file; None = live processing beside a recording that
+        is still being written (provenance ``live: True``, no digest or settings).
+
+    Returns
+    -------
+    metadata : dict
+    attachments : list of (name, media type, bytes)
+    """
+    kind, cal = config.kind, config.calibration
+    metadata = {k: v for k, v in source_metadata.items() if k in KEPT_METADATA[kind]}
+    prov: dict = {"source_recording": source_name}
+    if source_sha256 is None:
+        prov["live"] = True
+    else:
+        prov["source_sha256"] = source_sha256
+    prov[_CALIBRATION_KEY[kind]] = cal.source if cal is not None else _NO_CALIBRATION[kind]
+    if source_sha256 is not None:
+        prov.update({"step_deg": config.step_deg} if kind == "encoder" else {"frame": WHEEL_FRAME})
+        prov["crankpress"] = __version__
+    metadata["provenance"] = prov
+    attachments = [(_ATTACHMENT[kind], "application/json", cal.to_json().encode())] if cal is not None else []
+    return metadata, attachments
+
+
+def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_name: str,
+                 source_sha256: str | None = None, overwrite: bool = False) -> Recorder:
+    """Open a derived recording at ``path``, its metadata from :func:`derived_metadata`.
+
+    Write the derived blocks with the recorder's ``write`` (e.g. as a
+    :class:`~crankpress.process.pipeline.LivePipeline` sink) and close it at the end.
+    """
+    metadata, attachments = derived_metadata(config, source_metadata=source_metadata, source_name=source_name,
+                                             source_sha256=source_sha256)
+    return Recorder(path, metadata, attachments, overwrite=overwrite)
+
+
+def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadata: dict,
+                  overwrite: bool = False) -> None:
+    """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source``.
+
+    The file appears only when complete: it is written as ``<dst>.partial`` and renamed;
+    an error (or Ctrl-C) while ``blocks`` are produced removes the partial file.
+
+    Raises
+    ------
+    FileExistsError
+        ``dst`` exists and not ``overwrite`` (crankpress never overwrites a recording).
+    """
+    source, dst = Path(source), Path(dst)
+    if dst.exists() and not overwrite:
+        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
+    partial = dst.with_name(dst.name + ".partial")
+    with open_derived(partial, config, source_metadata=source_metadata, source_name=source.name,
+                      source_sha256=sha256_of(source), overwrite=True) as out:
+        try:
+            for d in blocks:
+                out.write(d)
+        except BaseException:
+            out.close()
+            partial.unlink(missing_ok=True)
+            raise
+    partial.replace(dst)

@@ -1,0 +1,146 @@
+"""Plain-NumPy reference oracles of the processing kernels (``crankpress.process``).
+
+Each function here is the readable, unoptimised definition a numba kernel of
+:mod:`crankpress.process` must match; the tests compare the two. They live in tests/
+so that the production modules carry only the code that runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal
+
+from crankpress.conventions import CYCLE_DEG
+from crankpress.engine import EngineGeometry
+from crankpress.process.edges import EdgeTimes
+from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
+from crankpress.process.interp import lagrange4
+from crankpress.process.metrics import CycleFigures, MetricsConfig, imep_bar, pmax_refined
+from crankpress.process.pressure import _SIXTH
+from crankpress.process.revolutions import GLITCH_RATIO, Revolutions, RevolutionState, pending_edges
+from crankpress.process.state import evolve
+
+
+def put_rows_reference(store, store_t, row, gap, vals, t):
+    """Plain-NumPy reference of :func:`crankpress.process.cycle_store._put_rows` (in place)."""
+    store[:, row:row + gap] = np.nan
+    store_t[row:row + gap] = np.nan
+    store[:, row + gap:row + gap + vals.shape[0]] = vals.T
+    store_t[row + gap:row + gap + t.shape[0]] = t
+
+
+def column_mean_reference(x, i0, i1):
+    """Plain-NumPy reference of :func:`crankpress.process.cycle_store._column_mean`."""
+    v = x[i0:i1]
+    return np.nan if np.isnan(v).any() else float(v.mean())
+
+
+def peg_reference(values, r0, n, i_abs, step, xp, fp, theta_sub=0.0):
+    """Plain-NumPy reference of :func:`crankpress.process.pegging._peg_kernel`: (theta, p) or the first NaN index."""
+    raw = values[r0:r0 + n]
+    if np.isnan(raw).any():
+        return int(np.argmax(np.isnan(raw)))
+    theta = (i_abs + np.arange(n)) * step
+    return theta - theta_sub, raw + np.interp(theta, xp, fp)
+
+
+def merge_owner_reference(theta, base, tdc, half, p_cyl):
+    """Plain-NumPy reference of :func:`crankpress.process.merging._merge_owner`: (owner, p)."""
+    local = np.mod(theta[:, None] - base - tdc[None, :] + 360.0, CYCLE_DEG) - 360.0
+    owner = np.argmax((local >= -half) & (local < half), axis=1)
+    return owner, p_cyl[np.arange(theta.shape[0]), owner]
+
+
+def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleFigures:
+    """Plain-NumPy version of :func:`crankpress.process.metrics.cycle_metrics` (the reference of the tests)."""
+    cfg = config if config is not None else MetricsConfig()
+    th, p = cc.theta_local_deg, cc.p_bar
+    pmax, theta_pmax = pmax_refined(th, p, cfg.pmax_search_deg, cfg.pmax_fit_half_width_deg,
+                                    cfg.pmax_fit_degree)
+    net = imep_bar(th, p, geometry, -360.0, 360.0)
+    gross = imep_bar(th, p, geometry, -180.0, 180.0)
+    i0, i1 = np.searchsorted(th, [cfg.hr_window_deg[0] - 1e-9, cfg.hr_window_deg[1] + 1e-9])
+    q = apparent_heat_release_j(th[i0:i1], p[i0:i1], geometry, cfg.polytropic_n)
+    mfb = mfb_angles_deg(th[i0:i1], q)
+    return CycleFigures(cc.cycle, cc.cylinder, pmax, theta_pmax, net, gross, gross - net,
+                        float(mfb[0]), float(mfb[1]), float(mfb[2]), float(q[-1]))
+
+
+def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
+    """Reason a revolution's marks are unusable, or '' if they are fine."""
+    if marks.shape[0] != ppr:
+        return f"{marks.shape[0]} marks instead of {ppr}"
+    intervals = np.diff(marks)
+    if np.any(intervals <= 0) or marks[0] < start or marks[-1] >= end:
+        return "non-increasing edge times"
+    ratio = intervals[1:-1] / (0.5 * (intervals[:-2] + intervals[2:]))
+    bad = np.nonzero((ratio > GLITCH_RATIO) | (ratio < 1.0 / GLITCH_RATIO))[0]
+    if bad.size:
+        k = int(bad[0]) + 1
+        return f"counter glitch: interval mark {k}->{k + 1} is {ratio[k - 1]:.2f}x its neighbours"
+    return ""
+
+
+def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
+    """Plain-NumPy reference of :func:`crankpress.process.revolutions.revolutions_step` (one
+    revolution at a time)."""
+    rev, deg = pending_edges(state, edges)
+    ppr = state.ppr
+    rows = []
+    while rev.shape[0] >= 2 and deg.shape[0] and deg[-1] >= rev[1]:
+        start, end = int(rev[0]), int(rev[1])
+        lo, hi = np.searchsorted(deg, [start, end])
+        marks = deg[lo:hi]
+        reason = _check(marks, start, end, ppr)
+        rows.append((start, end, marks if not reason else None, marks.shape[0], reason))
+        rev, deg = rev[1:], deg[hi:]
+    n = len(rows)
+    mark_ticks = np.full((n, ppr), -1, dtype=np.int64)
+    for i, row in enumerate(rows):
+        if row[2] is not None:
+            mark_ticks[i] = row[2]
+    index = np.arange(state.next_index, state.next_index + n, dtype=np.int64)
+    out = Revolutions(
+        index=index,
+        start_ticks=np.array([r[0] for r in rows], dtype=np.int64),
+        end_ticks=np.array([r[1] for r in rows], dtype=np.int64),
+        mark_ticks=mark_ticks,
+        valid=np.array([not r[4] for r in rows], dtype=bool),
+        n_marks=np.array([r[3] for r in rows], dtype=np.int64),
+        reasons=tuple((int(index[i]), r[4]) for i, r in enumerate(rows) if r[4]),
+    )
+    new = evolve(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n)
+    return new, out
+
+
+def fine_reference(th, tn, j0, j1, step, fs, samples, first, scale=None, offset=None):
+    """Plain-NumPy reference of :func:`crankpress.process.pressure._fine_kernel`: (t, values) of the
+    covered points, or -1."""
+    q = np.arange(j0, j1) * step
+    t = lagrange4(th, tn, q)
+    u = t * fs
+    n = samples.shape[0]
+    ok = (np.floor(u) >= first + 1) & (np.floor(u) <= first + n - 3)
+    if not ok[0]:
+        return -1 if np.floor(u[0]) < first + 1 else (t[:0], np.zeros((0, samples.shape[1])))
+    m = int(np.argmin(ok)) if not ok.all() else ok.shape[0]
+    i0 = np.floor(u[:m]).astype(np.int64)
+    s = u[:m] - i0
+    w = np.stack([-s * (s - 1) * (s - 2) * _SIXTH, (s + 1) * (s - 1) * (s - 2) * 0.5,
+                  -(s + 1) * s * (s - 2) * 0.5, (s + 1) * s * (s - 1) * _SIXTH], axis=1)
+    k = i0 - first
+    vals = sum(w[:, i:i + 1] * samples[k - 1 + i] for i in range(4))
+    if scale is not None:
+        vals = vals * scale + offset
+    return t[:m], vals
+
+
+def backward_segments_reference(sos, x, zi_unit, segment, lookahead, n_segments):
+    """Plain-NumPy reference of :func:`crankpress.process.iir._backward_segments` (``scipy.signal.sosfilt`` of each
+    reversed segment from the steady state of its last sample)."""
+    out = np.empty(n_segments * segment)
+    for j in range(n_segments):
+        seg = x[j * segment:(j + 1) * segment + lookahead][::-1]
+        y, _ = scipy.signal.sosfilt(sos, seg, zi=zi_unit * seg[0])
+        out[j * segment:(j + 1) * segment] = y[::-1][:segment]
+    return out
