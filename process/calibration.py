@@ -11,7 +11,7 @@ mean over the revolutions is the calibration table. Stored as plain JSON.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,8 @@ class CalibrationError(ValueError):
 def table_to_json(table, kind: str, version: int, array_field: str) -> str:
     """A calibration dataclass as tagged JSON (``kind``, ``version``, its fields)."""
     d = asdict(table)
+    common = [f.name for f in fields(LearnedTable)]
+    d = {k: d[k] for k in [k for k in d if k not in common] + common}  # own fields first
     d[array_field] = [float(v) for v in getattr(table, array_field)]
     return json.dumps({"kind": kind, "version": version, **d}, indent=1)
 
@@ -70,8 +72,50 @@ def read_text(path) -> str:
         raise CalibrationError(f"{path}: not readable ({exc})") from exc
 
 
+@dataclass(frozen=True, kw_only=True)
+class LearnedTable:
+    """What every learned angle table (encoder marks, wheel teeth) records beside its angles.
+
+    Keyword-only fields, so that a subclass declares its own (the angles first) before
+    them; :func:`table_to_json` writes the subclass's fields first, then these.
+    """
+
+    source: str = ""
+    revolutions_used: int = 0
+    spread_rms_deg: float = 0.0  # RMS over marks (teeth) of the per-revolution scatter
+    std_error_rms_deg: float = 0.0  # RMS over marks (teeth) of the standard error of the mean
+    created_by: str = f"crankpress {__version__}"
+    extra: dict = field(default_factory=dict)
+
+
+def mark_error_deg(spline, ideal_deg, t_meas_s):
+    """Angle error of marks measured at ``t_meas_s`` (s) whose ideal angles are ``ideal_deg``.
+
+    The smooth motion ``spline`` (angle deg -> time s) predicts when each ideal angle is
+    passed; the time difference times the local speed (deg/s) is the mark's error, deg.
+    """
+    t_pred = spline(ideal_deg)
+    deg_per_s = 1.0 / spline(ideal_deg, 1)
+    return (t_meas_s - t_pred) * deg_per_s
+
+
+def mean_of_estimates(estimates) -> tuple[np.ndarray, dict]:
+    """Cyclic mean of per-revolution error estimates (deg) and its :class:`LearnedTable` statistics.
+
+    Returns the mean per mark (not yet made zero-mean: each table centres it itself) and
+    the ``revolutions_used``, ``spread_rms_deg`` and ``std_error_rms_deg`` keywords.
+    """
+    est = np.array(estimates)
+    spread = est.std(axis=0, ddof=1)
+    return est.mean(axis=0), {
+        "revolutions_used": len(estimates),
+        "spread_rms_deg": float(np.sqrt(np.mean(spread**2))),
+        "std_error_rms_deg": float(np.sqrt(np.mean(spread**2)) / np.sqrt(len(estimates))),
+    }
+
+
 @dataclass(frozen=True)
-class EncoderCalibration:
+class EncoderCalibration(LearnedTable):
     """True angle of every fine-track mark within a revolution.
 
     ``mark_deg[k]`` is the angle of mark ``k`` after the 1-ppr edge (nominally ``k``);
@@ -79,12 +123,6 @@ class EncoderCalibration:
     """
 
     mark_deg: np.ndarray
-    source: str = ""
-    revolutions_used: int = 0
-    spread_rms_deg: float = 0.0  # RMS over marks of the per-revolution scatter
-    std_error_rms_deg: float = 0.0  # RMS over marks of the standard error of the mean
-    created_by: str = f"crankpress {__version__}"
-    extra: dict = field(default_factory=dict)
 
     @property
     def ppr(self) -> int:
@@ -163,25 +201,14 @@ def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float =
             if not revs.valid[i] or r < skip_first or r + 1 >= last_knot:
                 continue
             ideal_deg = r * 360.0 + np.arange(ppr) * (360.0 / ppr)
-            t_pred = spline(ideal_deg)
-            deg_per_s = 1.0 / spline(ideal_deg, 1)
-            t_meas = revs.mark_ticks[i] / timebase
-            estimates.append((t_meas - t_pred) * deg_per_s)
+            estimates.append(mark_error_deg(spline, ideal_deg, revs.mark_ticks[i] / timebase))
     if len(estimates) < 3:
         raise CalibrationError(f"only {len(estimates)} usable revolutions; a calibration needs at least 3")
-    est = np.array(estimates)
-    error_deg = est.mean(axis=0)
+    error_deg, stats = mean_of_estimates(estimates)
     # A common offset of all marks cannot be told from a phase error of the index mark,
     # which is exact by assumption: the pattern is zero-mean by definition.
     mark_deg = np.arange(ppr) * (360.0 / ppr) + error_deg - error_deg.mean()
-    spread = est.std(axis=0, ddof=1)
-    return EncoderCalibration(
-        mark_deg=mark_deg,
-        source=source,
-        revolutions_used=len(estimates),
-        spread_rms_deg=float(np.sqrt(np.mean(spread**2))),
-        std_error_rms_deg=float(np.sqrt(np.mean(spread**2)) / np.sqrt(len(estimates))),
-    )
+    return EncoderCalibration(mark_deg=mark_deg, source=source, **stats)
 
 
 def calibrate_recording(path) -> EncoderCalibration:

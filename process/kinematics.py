@@ -163,23 +163,11 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
     outputs: list = []
     step = state.step_deg
     step_rad = math.radians(step)
-    index, valid = revs.index, revs.valid
-    n = len(revs)
-    i = 0
-    while i < n:
-        r = int(index[i])
-        if not valid[i]:
+    for r, last_r, theta, t in revs.runs(state.mark_deg, state.timebase_hz):
+        if theta is None:  # a flagged revolution
             state = _end_segment(state, outputs)
             state = evolve(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
-            i += 1
             continue
-        j = i + 1
-        while j < n and valid[j] and index[j] == index[j - 1] + 1:
-            j += 1
-        theta = (360.0 * index[i:j, None] + state.mark_deg[None, :]).ravel()
-        t = (revs.mark_ticks[i:j] / state.timebase_hz).ravel()
-        last_r = int(index[j - 1])
-        i = j
         if r != state.last_rev + 1:  # start a new segment
             state = _end_segment(state, outputs)
             first_grid = int(math.ceil(theta[1] / step))

@@ -18,14 +18,15 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 from __future__ import annotations
 
 import functools
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, make_dataclass
 
 import numba
 import numpy as np
 
 from ..engine import EngineGeometry
+from ..recording.blocks import CycleMetrics
 
-__all__ = ["MetricsConfig", "CycleFigures", "cycle_metrics", "cycle_metrics_array",
+__all__ = ["MetricsConfig", "CycleFigures", "FIGURES", "cycle_metrics", "cycle_metrics_array",
            "pmax_refined", "imep_bar", "point_statistics"]
 
 
@@ -40,26 +41,21 @@ class MetricsConfig:
     hr_window_deg: tuple = (-60.0, 110.0)
 
 
-@dataclass(frozen=True)
-class CycleFigures:
-    """The nine figures of one cylinder cycle as :func:`cycle_metrics` computes them.
+#: The nine figures the kernels compute, in the order of their output columns: the figure
+#: fields of the recorded :class:`~crankpress.recording.blocks.CycleMetrics` (declared
+#: there, once), then the apparent heat release ``heat_j``, which the block leaves out.
+FIGURES = tuple(f.name for f in fields(CycleMetrics)
+                if f.name not in ("cycle", "cylinder", "firing_tdc_deg", "time_s", "source")) + ("heat_j",)
 
-    Not a recorded block: the pipeline writes
+CycleFigures = make_dataclass(
+    "CycleFigures", [("cycle", int), ("cylinder", int), *((name, float) for name in FIGURES)], frozen=True,
+    namespace={"__doc__": """The nine figures of one cylinder cycle as :func:`cycle_metrics` computes them.
+
+    ``CycleFigures(cycle, cylinder, *FIGURES)``. Not a recorded block: the pipeline writes
     :class:`crankpress.recording.blocks.CycleMetrics` (which adds the firing TDC and the
     time, and leaves out ``heat_j``) from the rows of :func:`cycle_metrics_array`.
-    """
-
-    cycle: int
-    cylinder: int
-    pmax_bar: float
-    theta_pmax_deg: float
-    imep_net_bar: float
-    imep_gross_bar: float
-    pmep_bar: float
-    mfb10_deg: float
-    mfb50_deg: float
-    mfb90_deg: float
-    heat_j: float
+    """})
+CycleFigures.__module__ = __name__
 
 
 def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=8.0, degree=4):
@@ -448,11 +444,11 @@ def point_statistics(metrics) -> dict:
     if not metrics:
         raise ValueError("point_statistics needs at least one cycle")
     rows = [asdict(m) for m in metrics]
-    fields = [k for k in rows[0] if k not in ("cycle", "cylinder")]
+    names = [k for k in rows[0] if k not in ("cycle", "cylinder")]
 
     def stats(sel):
         d = {"n_cycles": len(sel)}
-        for f in fields:
+        for f in names:
             v = np.array([r[f] for r in sel], dtype=np.float64)
             d[f + "_mean"] = float(np.nanmean(v))
             d[f + "_std"] = float(np.nanstd(v, ddof=1)) if len(sel) > 1 else 0.0

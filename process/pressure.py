@@ -452,34 +452,23 @@ def _add_samples(state: PressureState, block) -> PressureState:
 def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     theta, t, last = state.node_theta, state.node_t, state.last_rev
     pending = list(state.pending)
-    index, valid = revs.index, revs.valid
-    n = len(revs)
-    i = 0
 
     def close(theta, t):  # the map breaks: keep the run until its grid points are made
         if theta.shape[0] >= 4:
             pending.append((theta, t))
         return _empty(), _empty()
 
-    while i < n:  # one run of consecutive valid revolutions at a time
-        r = int(index[i])
-        if not valid[i]:
+    for r, last_r, th_new, t_new in revs.runs(state.mark_deg, state.timebase_hz):
+        if th_new is None:  # a flagged revolution
             theta, t = close(theta, t)
             last = -2
-            i += 1
             continue
-        j = i + 1
-        while j < n and valid[j] and index[j] == index[j - 1] + 1:
-            j += 1
-        th_new = (360.0 * index[i:j, None] + state.mark_deg[None, :]).ravel()
-        t_new = (revs.mark_ticks[i:j] / state.timebase_hz).ravel()
         if r != last + 1:
             close(theta, t)
             theta, t = th_new, t_new
         else:
             theta, t = np.concatenate((theta, th_new)), np.concatenate((t, t_new))
-        last = int(index[j - 1])
-        i = j
+        last = last_r
     return evolve(state, node_theta=theta, node_t=t, last_rev=last, pending=tuple(pending))
 
 

@@ -48,6 +48,31 @@ class Revolutions:
         """Why revolution ``index`` was flagged ('' if it was not)."""
         return dict(self.reasons).get(index, "")
 
+    def runs(self, mark_deg: np.ndarray, timebase_hz: float):
+        """The runs of consecutive valid revolutions, and each flagged one alone, in order.
+
+        Yields ``(first, last, theta_deg, t_s)``: the indices of the run's first and last
+        revolution and, for every mark of the run, its angle (``360 r + mark_deg[k]``, deg)
+        and time (s); a flagged revolution ``r`` yields ``(r, r, None, None)``. The
+        processing stages take a run in one go: one node array per run, not per revolution.
+        """
+        index, valid = self.index, self.valid
+        n = len(self)
+        i = 0
+        while i < n:
+            r = int(index[i])
+            if not valid[i]:
+                yield r, r, None, None
+                i += 1
+                continue
+            j = i + 1
+            while j < n and valid[j] and index[j] == index[j - 1] + 1:
+                j += 1
+            theta = (360.0 * index[i:j, None] + mark_deg[None, :]).ravel()
+            t = (self.mark_ticks[i:j] / timebase_hz).ravel()
+            yield r, int(index[j - 1]), theta, t
+            i = j
+
 
 @dataclass(frozen=True)
 class RevolutionState:

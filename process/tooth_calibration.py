@@ -28,14 +28,23 @@ Stored as plain JSON (``kind = crankpress.tooth_calibration``), never a pickle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.interpolate
 
-from .. import __version__
 from ..recording.blocks import ToothBlock
-from .calibration import SPLINE_DEGREE, CalibrationError, read_text, save_new, table_fields, table_to_json
+from .calibration import (
+    SPLINE_DEGREE,
+    CalibrationError,
+    LearnedTable,
+    mark_error_deg,
+    mean_of_estimates,
+    read_text,
+    save_new,
+    table_fields,
+    table_to_json,
+)
 from .teeth import teeth_init, teeth_step
 
 __all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_blocks",
@@ -46,7 +55,7 @@ TOOTH_CALIBRATION_VERSION = 1
 
 
 @dataclass(frozen=True)
-class ToothCalibration:
+class ToothCalibration(LearnedTable):
     """Learned angle of every tooth of a ``teeth - missing`` wheel.
 
     ``tooth_deg[p]`` is the angle of tooth ``p`` (0 = the first after the gap) in the
@@ -57,12 +66,6 @@ class ToothCalibration:
     teeth: int = 60
     missing: int = 2
     method: str = ""  # "coast_down", "overrun" or "nominal"
-    source: str = ""
-    revolutions_used: int = 0
-    spread_rms_deg: float = 0.0  # RMS over teeth of the per-revolution scatter
-    std_error_rms_deg: float = 0.0  # RMS over teeth of the standard error of the mean
-    created_by: str = f"crankpress {__version__}"
-    extra: dict = field(default_factory=dict)
 
     @property
     def error_deg(self) -> np.ndarray:
@@ -73,7 +76,7 @@ class ToothCalibration:
     def nominal(cls, teeth: int = 60, missing: int = 2) -> ToothCalibration:
         """Teeth exactly at the nominal pitch (the unlearned table)."""
         return cls(np.arange(teeth - missing) * (360.0 / teeth), teeth, missing, "nominal",
-                   "nominal (not learned)")
+                   source="nominal (not learned)")
 
     def to_json(self) -> str:
         return table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
@@ -166,23 +169,15 @@ def learn_tooth_angles(revolutions, timer_hz: float, *, method: str = "coast_dow
         if whole and len(use) % 2:
             use = use[:-1]
         for j in use:
-            ideal = j * 360.0 + nominal
-            t_pred = spline(ideal)
-            deg_per_s = 1.0 / spline(ideal, 1)
-            estimates.append((marks[j] / timer_hz - t_pred) * deg_per_s)
+            estimates.append(mark_error_deg(spline, j * 360.0 + nominal, marks[j] / timer_hz))
     if len(estimates) < min_revolutions:
         raise CalibrationError(
             f"only {len(estimates)} usable revolutions for the tooth angles; need at least "
             f"{min_revolutions} consecutive valid revolutions of smooth, non-fired motion")
-    est = np.array(estimates)
-    err = est.mean(axis=0)
+    err, stats = mean_of_estimates(estimates)
     err -= err.mean()
-    spread = est.std(axis=0, ddof=1)
     return ToothCalibration(
-        tooth_deg=nominal + err, teeth=teeth, missing=missing, method=method, source=source,
-        revolutions_used=len(estimates),
-        spread_rms_deg=float(np.sqrt(np.mean(spread**2))),
-        std_error_rms_deg=float(np.sqrt(np.mean(spread**2)) / np.sqrt(len(estimates))),
+        tooth_deg=nominal + err, teeth=teeth, missing=missing, method=method, source=source, **stats,
         extra={"whole_cycles": whole, "spline_degree": SPLINE_DEGREE})
 
 

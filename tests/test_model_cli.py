@@ -4,9 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from cli_helpers import processed_run
 
-from crankpress.acquire.capture import record
-from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.model.workflow import evaluate, load_bundle
 from crankpress.process.dataset import load_cycles
@@ -15,11 +14,7 @@ from crankpress.recording.reader import open_recording
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    d = tmp_path_factory.mktemp("model")
-    record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
-    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=40, seed=6), d / "run.mcap", progress=False)
-    assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
-    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-o", str(d / "p.mcap"), "-q"]) == 0
+    d = processed_run(tmp_path_factory.mktemp("model"), cycles=40, seed=6, output="p.mcap")
     assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "15", "--train-cycles", "10",
                  "--schedule", "repeat", "--val-cycles", "10", "--gap", "0",
                  "--inputs", "alpha_synth", "-q"]) == 0

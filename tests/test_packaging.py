@@ -10,13 +10,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_wheel_top_level_names(tmp_path):
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    """The project's wheel, built once for the tests of this module."""
+    outdir = tmp_path_factory.mktemp("wheel")
     out = subprocess.run(
-        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(outdir), str(ROOT)],
         capture_output=True, text=True,
     )
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    (wheel,) = tmp_path.glob("crankpress-*.whl")
+    (path,) = outdir.glob("crankpress-*.whl")
+    return path
+
+
+def test_wheel_top_level_names(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert top == {"crankpress"}
@@ -34,13 +41,7 @@ def test_help_of_every_command(cmd):
     assert len(out.stdout) > 300  # an explanation, not just a usage line
 
 
-def test_wheel_carries_the_licence(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(tmp_path), str(ROOT)],
-        capture_output=True, text=True,
-    )
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    (wheel,) = tmp_path.glob("crankpress-*.whl")
+def test_wheel_carries_the_licence(wheel):
     zf = zipfile.ZipFile(wheel)
     meta = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
     text = zf.read(meta).decode()

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from cli_helpers import processed_run
 
-from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.process.calibration import EncoderCalibration
@@ -16,13 +16,7 @@ from crankpress.recording.reader import open_recording
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("proc")
-    record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
-    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3), d / "run.mcap", progress=False)
-    assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json")]) == 0
-    assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"),
-                 "-o", str(d / "out.mcap"), "-q"]) == 0
-    return d
+    return processed_run(tmp_path_factory.mktemp("proc"), cycles=24, seed=3, output="out.mcap")
 
 
 def test_derived_file_has_topics_and_provenance(files):

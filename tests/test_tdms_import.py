@@ -23,15 +23,7 @@ group = "Encoder"
 channel = "deg ticks"
 kind = "edge_timestamp"
 
-[analog.channels.p_cyl1]
-group = "ADC"
-channel = "Cylinder 1"
-[analog.channels.p_cyl2]
-group = "ADC"
-channel = "Cylinder 2"
-[analog.channels.p_cyl3]
-group = "ADC"
-channel = "Cylinder 3"
+""" + "".join(f'[analog.channels.p_cyl{i}]\ngroup = "ADC"\nchannel = "Cylinder {i}"\n' for i in (1, 2, 3)) + """\
 [analog.channels.p_man]
 group = "ADC"
 channel = "MAP"

@@ -196,22 +196,6 @@ class CoastDownConfig:
     step_s: float = 10.0e-6
 
 
-_SECTIONS = {
-    "engine": EngineConfig,
-    "combustion": CombustionConfig,
-    "gas_exchange": GasExchangeConfig,
-    "crank_train": CrankTrainConfig,
-    "coupling": CouplingConfig,
-    "dyno": DynoConfig,
-    "encoder": EncoderConfig,
-    "counters": CounterConfig,
-    "pressure_sensor": PressureSensorConfig,
-    "manifold_sensor": ManifoldSensorConfig,
-    "adc": AdcConfig,
-    "coast_down": CoastDownConfig,
-}
-
-
 @dataclass(frozen=True)
 class SimConfig:
     """All parameters of the simulated test bed, one frozen section per subsystem."""
@@ -333,6 +317,11 @@ class SimConfig:
                 value = dataclasses.replace(getattr(self, name), **value)
             new[name] = value
         return dataclasses.replace(self, **new)
+
+
+#: Section name -> its dataclass, in the order of the fields of :class:`SimConfig` (the one
+#: list of sections; TOML files are written and checked in this order).
+_SECTIONS = {f.name: f.default_factory for f in dataclasses.fields(SimConfig)}
 
 
 def _coerce(section, key, value, default):

@@ -8,6 +8,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from .options import add_command, add_output, add_write_options
+
 DEFAULT_DIR = Path("recordings")
 
 
@@ -76,8 +78,8 @@ def _default_output(args) -> Path:
 
 def add_record(sub) -> None:
     live = _live_sources()
-    p = sub.add_parser(
-        "record",
+    p = add_command(
+        sub, "record", run_record,
         help="record a test point (or a coast-down) into an MCAP file",
         description=(
             "Record raw encoder counter values and ADC codes losslessly into MCAP. "
@@ -91,13 +93,10 @@ def add_record(sub) -> None:
             "  crankpress sim-config -o bed.toml && crankpress record --config bed.toml\n"
             "  crankpress record --source can --interface socketcan --channel can0 -o run.mcap"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--source", default="sim",
                    help=f"acquisition source: {', '.join(live)} (default: sim, the simulated test bed)")
-    p.add_argument("-o", "--output", type=Path, help="output .mcap (default: recordings/<test point>.mcap)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_write_options(p, "output .mcap (default: recordings/<test point>.mcap)")
     _add_source_options(p, live.values(), lambda cls: f"--source {cls.name}: {cls.description}")
     g = p.add_argument_group("live processing")
     g.add_argument("--process", action="store_true",
@@ -107,7 +106,6 @@ def add_record(sub) -> None:
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
-    p.set_defaults(func=run_record)
 
 
 def _make_source(args):
@@ -129,13 +127,20 @@ def _live_processing(args, source, out, viewer_listeners):
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
+def _refuses_existing(out: Path, overwrite: bool) -> bool:
+    """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given."""
+    if out.exists() and not overwrite:
+        print(f"error: {out} exists; crankpress never overwrites a recording "
+              "(choose another -o name, or pass --overwrite)", file=sys.stderr)
+        return True
+    return False
+
+
 def run_record(args) -> int:
     from ..acquire.capture import record
 
     out = args.output or _default_output(args)
-    if out.exists() and not args.overwrite:
-        print(f"error: {out} exists; crankpress never overwrites a recording "
-              "(choose another -o name, or pass --overwrite)", file=sys.stderr)
+    if _refuses_existing(out, args.overwrite):
         return 2
     from .viewer import block_listener, open_job_viewer
 
@@ -183,8 +188,8 @@ def _print_stream_counts(source) -> None:
 
 def add_import(sub) -> None:
     readers = _file_sources()
-    p = sub.add_parser(
-        "import",
+    p = add_command(
+        sub, "import", run_import,
         help="import a TDMS, CSV or CAN log (.blf .asc .log .trc) file into an MCAP recording",
         description=(
             "Turn a foreign recording into the same raw blocks a live recording holds. "
@@ -199,15 +204,11 @@ def add_import(sub) -> None:
             "  crankpress import vehicle.blf -o recordings/vehicle.mcap --tooth-id 0x3A0\n"
             "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
-    p.add_argument("-o", "--output", type=Path, required=True, help="output .mcap")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_write_options(p, "output .mcap", required=True)
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
-    p.set_defaults(func=run_import)
 
 
 def _import_source(args):
@@ -220,9 +221,7 @@ def _import_source(args):
 def run_import(args) -> int:
     from ..acquire.capture import record
 
-    if args.output.exists() and not args.overwrite:
-        print(f"error: {args.output} exists; crankpress never overwrites a recording "
-              "(choose another -o name, or pass --overwrite)", file=sys.stderr)
+    if _refuses_existing(args.output, args.overwrite):
         return 2
     source = _import_source(args)
     with source:
@@ -237,8 +236,8 @@ def run_import(args) -> int:
 
 
 def add_info(sub) -> None:
-    p = sub.add_parser(
-        "info",
+    p = add_command(
+        sub, "info", run_info,
         help="show topics, counts, duration, test point and metadata of a recording",
         description=(
             "Summarise a crankpress recording: every topic with its message type and count, "
@@ -247,11 +246,9 @@ def add_info(sub) -> None:
             "clear error (a cut-off file can be rewritten with `crankpress recover`)."
         ),
         epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="recording (.mcap)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(func=run_info)
 
 
 def _short(value):
@@ -321,20 +318,17 @@ def run_info(args) -> int:
 
 
 def add_recover(sub) -> None:
-    p = sub.add_parser(
-        "recover",
+    p = add_command(
+        sub, "recover", run_recover,
         help="rewrite a cut-off recording (crash, kill -9) whole",
         description=(
             "Copy everything up to the last complete chunk of an interrupted recording into a "
             "new, finished file. The input is only read; the output must be a new file."
         ),
         epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="the interrupted recording")
-    p.add_argument("-o", "--output", type=Path, required=True, help="new output file")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.set_defaults(func=run_recover)
+    add_write_options(p, "new output file", required=True, quiet=False)
 
 
 def run_recover(args) -> int:
@@ -349,8 +343,8 @@ def run_recover(args) -> int:
 
 
 def add_sim_config(sub) -> None:
-    p = sub.add_parser(
-        "sim-config",
+    p = add_command(
+        sub, "sim-config", run_sim_config,
         help="write the simulated test bed's default parameters as TOML",
         description=(
             "Write every parameter of the simulated test bed (engine geometry, combustion and "
@@ -359,10 +353,8 @@ def add_sim_config(sub) -> None:
             "the file and pass it to `crankpress record --config FILE`."
         ),
         epilog="example:\n  crankpress sim-config -o bed.toml && crankpress record --config bed.toml",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("-o", "--output", type=Path, help="output .toml (default: print)")
-    p.set_defaults(func=run_sim_config)
+    add_output(p, "output .toml (default: print)")
 
 
 def run_sim_config(args) -> int:

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ..model.workflow import INPUTS
+from .options import add_command, add_output, add_quiet, add_write_options
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
               "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
@@ -31,8 +32,8 @@ def add_train(sub) -> None:
     from ..model.ragd import RagdConfig
     from ..model.workflow import Split
 
-    p = sub.add_parser(
-        "train",
+    p = add_command(
+        sub, "train", run_train,
         help="train the NARX network by RAGD (and the baselines) on a processed recording",
         description=(
             "Train the NARX network that reconstructs the merged cylinder pressure from crank "
@@ -49,10 +50,9 @@ def add_train(sub) -> None:
             "  crankpress train recordings/nominal_processed.mcap --schedule repeat --train-cycles 10 -o models/paper\n"
             "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="processed recording (from `crankpress process`)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="model stem (writes STEM.json, STEM.npz, ...)")
+    add_output(p, "model stem (writes STEM.json, STEM.npz, ...)", required=True)
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure); default alpha,omega")
@@ -79,11 +79,10 @@ def add_train(sub) -> None:
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(p)
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
-    p.set_defaults(func=run_train)
 
 
 def _progress_bar(total: int, quiet: bool):
@@ -157,8 +156,8 @@ def show_training(args, bundle, cs, index, name: str) -> None:
 
 
 def add_evaluate(sub) -> None:
-    p = sub.add_parser(
-        "evaluate",
+    p = add_command(
+        sub, "evaluate", run_evaluate,
         help="score a trained model and its baselines on a processed recording",
         description=(
             "Reconstruct the pressure of every cycle of a processed recording closed loop and "
@@ -169,12 +168,10 @@ def add_evaluate(sub) -> None:
             "(test) cycles are scored."
         ),
         epilog="example:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("model", type=Path, help="model JSON (from `crankpress train`)")
     p.add_argument("file", type=Path, help="processed recording")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
-    p.set_defaults(func=run_evaluate)
 
 
 def scored_index(bundle, cs):
@@ -208,8 +205,8 @@ def run_evaluate(args) -> int:
 
 
 def add_predict(sub) -> None:
-    p = sub.add_parser(
-        "predict",
+    p = add_command(
+        sub, "predict", run_predict,
         help="write the reconstructed pressure and its cycle metrics into a derived MCAP",
         description=(
             "Run a trained model closed loop over a processed recording and write a new MCAP "
@@ -218,16 +215,13 @@ def add_predict(sub) -> None:
         ),
         epilog=("example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
                 "-o recordings/nominal_pred.mcap"),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("model", type=Path, help="model JSON")
     p.add_argument("file", type=Path, help="processed recording")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output MCAP")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    add_write_options(p, "output MCAP", required=True, quiet=False)
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
-    p.set_defaults(func=run_predict)
 
 
 def run_predict(args) -> int:
@@ -252,8 +246,8 @@ def add_study(sub) -> None:
     from ..study import StudySettings
 
     s = StudySettings
-    p = sub.add_parser(
-        "study",
+    p = add_command(
+        sub, "study", run_study_cmd,
         help="reproduce the paper's study on the simulated test bed and write docs/results.md",
         description=(
             "Record (reusing recordings already in the work folder, never overwriting them), calibrate, "
@@ -269,11 +263,10 @@ def add_study(sub) -> None:
             "  crankpress study                      # the full study, ~13 min on 2 cores\n"
             "  crankpress study --quick -o /tmp/r.md --work-dir /tmp/study   # smoke test, seconds"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     # --epochs, --cycles, --train-cycles, --seeds default to None ("not given"), so that --quick can
     # supply its own values; without --quick the StudySettings defaults named in the help apply.
-    p.add_argument("-o", "--output", type=Path, default=Path(s.output), help="report (default %(default)s)")
+    add_output(p, "report (default %(default)s)", default=Path(s.output))
     p.add_argument("--work-dir", type=Path, default=Path(s.work_dir),
                    help="folder of the recordings (default %(default)s; existing files are reused)")
     p.add_argument("--epochs", type=int, default=None, help=f"epochs of every training run (default {s.epochs})")
@@ -286,8 +279,7 @@ def add_study(sub) -> None:
     p.add_argument("--jobs", type=int, default=s.jobs,
                    help="worker processes, each single-threaded (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=run_study_cmd)
+    add_quiet(p, "no progress bars")
 
 
 def run_study_cmd(args) -> int:

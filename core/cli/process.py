@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from .options import add_command, add_output, add_write_options
 
 
 def add_calibrate(sub) -> None:
-    p = sub.add_parser(
-        "calibrate",
+    p = add_command(
+        sub, "calibrate", run_calibrate,
         help="encoder (or tooth-wheel) calibration table from a coast-down recording",
         description=(
             "Compute the true angle of every degree mark of the encoder from a coast-down "
@@ -22,15 +23,13 @@ def add_calibrate(sub) -> None:
             "  crankpress record --coast-down -o recordings/coastdown.mcap\n"
             "  crankpress calibrate recordings/coastdown.mcap -o recordings/encoder.json"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="coast-down recording (.mcap)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="calibration table to write (.json)")
+    add_output(p, "calibration table to write (.json)", required=True)
     p.add_argument("--method", choices=("coast_down", "overrun"), default="coast_down",
                    help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
     p.add_argument("--min-speed", type=float, default=0.5,
                    help="use revolutions faster than this fraction of the top speed (default 0.5)")
-    p.set_defaults(func=run_calibrate)
 
 
 def run_calibrate(args) -> int:
@@ -68,8 +67,8 @@ def run_calibrate(args) -> int:
 
 
 def add_process(sub) -> None:
-    p = sub.add_parser(
-        "process",
+    p = add_command(
+        sub, "process", run_process,
         help="process a raw recording into derived kinematics, pressures and cycle metrics",
         description=(
             "Run the processing chain over a raw recording: edge times, revolution checks, "
@@ -84,24 +83,21 @@ def add_process(sub) -> None:
             "  crankpress process recordings/nominal.mcap --encoder recordings/encoder.json \\\n"
             "      -o recordings/nominal_processed.mcap"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="raw recording (.mcap)")
     p.add_argument("--encoder", type=Path, help="encoder calibration (.json from `crankpress calibrate`); "
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
-    p.add_argument("-o", "--output", type=Path, help="derived recording (default: <input>_processed.mcap)")
+    add_output(p, "derived recording (default: <input>_processed.mcap)")
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
     p.add_argument("--tooth-calibration", type=Path,
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_write_options(p)
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
-    p.set_defaults(func=run_process)
 
 
 def run_process(args) -> int:

@@ -23,6 +23,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .options import add_command, add_output
+
 VIEWER_HELP = ("live view in Rerun: spawn (a native viewer on this machine), connect [URL] "
                "(default rerun+http://127.0.0.1:9876/proxy), save FILE.rrd, or none (default). "
                "A viewer that fails or is closed never stops the job")
@@ -215,8 +217,8 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
 
 
 def add_view(sub) -> None:
-    p = sub.add_parser(
-        "view",
+    p = add_command(
+        sub, "view", run_view,
         help="show a recording in the Rerun viewer (or write it as .rrd)",
         description=(
             "Log a crankpress recording to Rerun with the default layout: crank speed and "
@@ -233,17 +235,15 @@ def add_view(sub) -> None:
             "  crankpress view recordings/nominal.mcap -o nominal.rrd && rerun nominal.rrd\n"
             "  crankpress view recordings/nominal.mcap --viewer connect rerun+http://127.0.0.1:9876/proxy"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, help="recording (.mcap)")
     p.add_argument("--model", type=Path, help="model file: also show its reconstruction and errors")
-    p.add_argument("-o", "--output", type=Path, help="write the view to this .rrd file instead of a viewer")
+    add_output(p, "write the view to this .rrd file instead of a viewer")
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")
     p.add_argument("--adc-stride", type=int, default=1, metavar="N", help="log every N-th ADC sample (default 1)")
     p.add_argument("--reprocess", action="store_true",
                    help="run the pipeline even if the file has derived topics")
-    p.set_defaults(func=run_view)
 
 
 def run_view(args) -> int:

@@ -164,8 +164,9 @@ class TruthPressure:
 
 
 @dataclass(frozen=True, eq=False)
-class TruthCycle:
-    """Simulator ground truth of one combustion event (one cylinder, one cycle)."""
+class _CombustionFigures:
+    """The fields :class:`TruthCycle` and :class:`CycleMetrics` share, in their order:
+    which cylinder and cycle, its firing TDC, and its pressure figures. Not a block."""
 
     cycle: int
     cylinder: int
@@ -175,6 +176,12 @@ class TruthCycle:
     imep_net_bar: float
     imep_gross_bar: float
     pmep_bar: float
+
+
+@dataclass(frozen=True, eq=False)
+class TruthCycle(_CombustionFigures):
+    """Simulator ground truth of one combustion event (one cylinder, one cycle)."""
+
     heat_j: float
     soc_deg: float  # start of combustion, relative to firing TDC
     duration_deg: float
@@ -253,17 +260,9 @@ class MergedPressure:
 
 
 @dataclass(frozen=True, eq=False)
-class CycleMetrics:
+class CycleMetrics(_CombustionFigures):
     """Combustion metrics of one cylinder in one cycle (processed or predicted)."""
 
-    cycle: int
-    cylinder: int
-    firing_tdc_deg: float
-    pmax_bar: float
-    theta_pmax_deg: float  # relative to the firing TDC
-    imep_net_bar: float
-    imep_gross_bar: float
-    pmep_bar: float
     mfb10_deg: float
     mfb50_deg: float
     mfb90_deg: float

@@ -202,11 +202,7 @@ class LevelledWriter:
         schema = Schema(id=schema_id, data=data, encoding=encoding, name=name)
         self._schemas[schema_id] = schema
         self._statistics.schema_count += 1
-        if self._chunk is not None:
-            schema.write(self._chunk.records)
-            self._maybe_finish_chunk()
-        else:
-            schema.write(self._records)
+        self._write_definition(schema)
         return schema_id
 
     def register_channel(
@@ -223,11 +219,7 @@ class LevelledWriter:
         )
         self._channels[channel_id] = channel
         self._statistics.channel_count += 1
-        if self._chunk is not None:
-            channel.write(self._chunk.records)
-            self._maybe_finish_chunk()
-        else:
-            channel.write(self._records)
+        self._write_definition(channel)
         return channel_id
 
     def add_message(
@@ -376,6 +368,14 @@ class LevelledWriter:
         if self._enable_data_crcs:
             self._data_section_crc = zlib.crc32(data, self._data_section_crc)
         self._stream.write(data)
+
+    def _write_definition(self, record) -> None:
+        """A Schema or Channel record into the chunk in progress (outside chunks: straight out)."""
+        if self._chunk is not None:
+            record.write(self._chunk.records)
+            self._maybe_finish_chunk()
+        else:
+            record.write(self._records)
 
     def _maybe_finish_chunk(self) -> None:
         if self._chunk.size > self._chunk_size:

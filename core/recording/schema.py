@@ -23,6 +23,19 @@ ENUMS = {
     "CounterKind": [("COUNTER_KIND_UNSPECIFIED", 0), ("EDGE_TIMESTAMP", 1), ("PERIOD", 2)],
 }
 
+#: The leading fields of TruthCycle and CycleMetrics (blocks._CombustionFigures): which
+#: cycle and cylinder, its firing TDC and its pressure figures.
+_COMBUSTION_FIGURES = [
+    ("cycle", "int64"),
+    ("cylinder", "uint32"),
+    ("firing_tdc_deg", "double"),
+    ("pmax_bar", "double"),
+    ("theta_pmax_deg", "double"),
+    ("imep_net_bar", "double"),
+    ("imep_gross_bar", "double"),
+    ("pmep_bar", "double"),
+]
+
 #: message name -> list of (field name, kind). Field numbers are positions (1-based):
 #: append new fields at the end only, never reorder (old recordings must stay readable).
 MESSAGES = {
@@ -74,14 +87,7 @@ MESSAGES = {
         ("pressure_bar", "array:<f4"),
     ],
     "TruthCycle": [
-        ("cycle", "int64"),
-        ("cylinder", "uint32"),
-        ("firing_tdc_deg", "double"),
-        ("pmax_bar", "double"),
-        ("theta_pmax_deg", "double"),
-        ("imep_net_bar", "double"),
-        ("imep_gross_bar", "double"),
-        ("pmep_bar", "double"),
+        *_COMBUSTION_FIGURES,
         ("heat_j", "double"),
         ("soc_deg", "double"),
         ("duration_deg", "double"),
@@ -122,14 +128,7 @@ MESSAGES = {
         ("time_s", "double"),
     ],
     "CycleMetrics": [
-        ("cycle", "int64"),
-        ("cylinder", "uint32"),
-        ("firing_tdc_deg", "double"),
-        ("pmax_bar", "double"),
-        ("theta_pmax_deg", "double"),
-        ("imep_net_bar", "double"),
-        ("imep_gross_bar", "double"),
-        ("pmep_bar", "double"),
+        *_COMBUSTION_FIGURES,
         ("mfb10_deg", "double"),
         ("mfb50_deg", "double"),
         ("mfb90_deg", "double"),
