@@ -242,13 +242,16 @@ def add_info(sub) -> None:
         description=(
             "Summarise a crankpress recording: every topic with its message type and count, "
             "the duration, the test point, and the metadata sections (engine, sensors, "
-            "scalings, seed, format version). Damaged, cut-off and foreign MCAP files get a "
-            "clear error (a cut-off file can be rewritten with `crankpress recover`)."
+            "scalings, seed, format version). Every chunk is decompressed and its CRC checked "
+            "first (--quick skips that): a damaged or cut-off file is listed by damaged byte "
+            "range with what `crankpress recover` would keep, and info exits with status 2."
         ),
         epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
     )
     p.add_argument("file", type=Path, help="recording (.mcap)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quick", action="store_true",
+                   help="read only the summary; skip decompressing every chunk and checking its CRC")
 
 
 def _short(value):
@@ -277,9 +280,31 @@ def _fmt_section(value, indent="    ") -> list[str]:
     return lines
 
 
-def run_info(args) -> int:
-    from ..recording.reader import open_recording
+def _print_damage(res) -> None:
+    """The damaged byte ranges and dropped chunks of a scan, and what recover would keep."""
+    print(f"{res.path}: {len(res.damage)} damaged byte range(s) in {res.size} B:")
+    for d in res.damage:
+        print(f"  {d}")
+    for c in res.chunks:
+        if not c.kept:
+            print(f"  chunk at byte {c.offset}: dropped: {c.reason}")
+    print(f"recover would keep {len(res.kept_chunks)} of {len(res.chunks)} chunks "
+          f"({res.kept_messages()} messages), {len(res.metadata)} metadata records, "
+          f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
 
+
+def run_info(args) -> int:
+    from ..recording.reader import RecordingError, open_recording
+
+    verified = None
+    if not args.quick:
+        from ..recording.scan import scan
+
+        res = scan(args.file)
+        if res.damaged or not res.complete:
+            _print_damage(res)
+            raise RecordingError(res.summary_line())
+        verified = len(res.chunks)
     rec = open_recording(args.file)
     topics = rec.topics()
     t0, t1 = rec.time_range_ns()
@@ -300,6 +325,8 @@ def run_info(args) -> int:
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
     print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
+    if verified is not None:
+        print(f"integrity: {verified} chunks, every CRC verified")
     print("topics:")
     for t in topics:
         print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
@@ -320,10 +347,12 @@ def run_info(args) -> int:
 def add_recover(sub) -> None:
     p = add_command(
         sub, "recover", run_recover,
-        help="rewrite a cut-off recording (crash, kill -9) whole",
+        help="rewrite a cut-off or damaged recording (crash, kill -9, bad disk) whole",
         description=(
-            "Copy everything up to the last complete chunk of an interrupted recording into a "
-            "new, finished file. The input is only read; the output must be a new file."
+            "Copy every message of every intact chunk of an interrupted or damaged recording "
+            "into a new, finished file: damaged chunks (CRC mismatch, cut off, bad zstd frame) "
+            "are skipped and reported, the chunks after them kept; a damaged summary or footer "
+            "is rebuilt. The input is only read; the output must be a new file."
         ),
         epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
     )
@@ -335,10 +364,18 @@ def run_recover(args) -> int:
     from ..recording.recover import recover
 
     report = recover(args.file, args.output, overwrite=args.overwrite)
-    state = "was already complete" if report.was_complete else "was cut off"
+    state = "was already complete" if report.was_complete else "was cut off or damaged"
     print(f"{args.file} {state}; wrote {args.output}")
-    print(f"  kept {report.messages} messages up to log time {report.last_time_ns / 1e9:.3f} s, "
-          f"{report.metadata} metadata records, {report.attachments} attachments")
+    kept = len(report.chunks) - len(report.dropped_chunks)
+    print(f"  kept {report.messages} messages ({kept} of {len(report.chunks)} chunks) up to log time "
+          f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
+          f"{report.attachments} attachments")
+    for c in report.dropped_chunks:
+        print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
+    for d in report.damage:
+        print(f"  damaged {d}")
+    if report.orphan_messages:
+        print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
     return 0
 
 

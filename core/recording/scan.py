@@ -1,0 +1,437 @@
+"""Walk an MCAP file record by record, check every chunk, and find what survives damage.
+
+:func:`scan` does not trust the file: it reads each record's opcode (1 byte) and length
+(uint64 LE) from after the magic, checks the length against the file size, parses the
+record, and for a Chunk decompresses it (zstd, lz4 or none), checks its size and its
+``uncompressed_crc`` (CRC32) and parses every record inside. A record that does not
+parse is *damage*: the scan searches forward for the next plausible Chunk record
+(opcode 0x06, a length that fits, a header whose fields agree, a known compression and
+a CRC that validates) and goes on from there, so the chunks after damage are kept. A
+Chunk whose record is whole but whose content fails (CRC mismatch, bad zstd frame) is
+dropped and the scan continues right after it. The summary and the footer are checked
+too (the footer's ``summary_crc``) but never needed: schemas and channels come from any
+intact chunk (or, failing that, from the summary), metadata and attachments from the
+data section (or the summary's indexes).
+
+The result, :class:`ScanResult`, says per chunk what was kept and what was dropped and
+why, and which byte ranges are damaged. :func:`iter_chunk_records` reads a kept chunk
+again (the scan keeps no messages, so memory does not grow with the file).
+"""
+
+from __future__ import annotations
+
+import mmap
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+try:  # lz4 is optional (crankpress writes zstd)
+    import lz4.frame as _lz4
+except ImportError:  # pragma: no cover
+    _lz4 = None
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_HEAD = struct.Struct("<BQ")  # opcode, length
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+#: Chunks larger than this (uncompressed) are taken for damage rather than allocated.
+MAX_CHUNK_BYTES = 1 << 31
+_COMPRESSIONS = {"", "zstd", "lz4"}
+
+# top-level records parsed with mcap's own readers; the parse must use the whole length
+_READERS = {
+    Opcode.HEADER: Header.read,
+    Opcode.SCHEMA: Schema.read,
+    Opcode.CHANNEL: Channel.read,
+    Opcode.MESSAGE_INDEX: MessageIndex.read,
+    Opcode.CHUNK_INDEX: ChunkIndex.read,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
+    Opcode.STATISTICS: Statistics.read,
+    Opcode.METADATA: Metadata.read,
+    Opcode.METADATA_INDEX: MetadataIndex.read,
+    Opcode.SUMMARY_OFFSET: SummaryOffset.read,
+    Opcode.DATA_END: DataEnd.read,
+    Opcode.FOOTER: Footer.read,
+}
+
+
+class _Bad(Exception):
+    """A record does not parse; the message says why."""
+
+
+@dataclass(frozen=True)
+class ChunkReport:
+    """One Chunk record found in the file: where, what it holds, kept or why dropped."""
+
+    offset: int  #: byte offset of the record (its opcode byte)
+    end: int  #: byte offset just after the record
+    kept: bool
+    reason: str = ""  #: why it was dropped (empty when kept), or a note on a kept chunk
+    messages: int = 0
+    message_start_time: int = 0
+    message_end_time: int = 0
+    compression: str = ""
+    uncompressed_size: int = 0
+
+
+@dataclass(frozen=True)
+class Damage:
+    """A byte range ``[start, end)`` that could not be read, and why."""
+
+    start: int
+    end: int
+    reason: str
+
+    def __str__(self) -> str:
+        return f"bytes {self.start}-{self.end} ({self.end - self.start} B): {self.reason}"
+
+
+@dataclass
+class ScanResult:
+    """What :func:`scan` found. Records are in file order; ids are the source file's."""
+
+    path: Path
+    size: int
+    header: Header | None = None
+    chunks: list[ChunkReport] = field(default_factory=list)
+    damage: list[Damage] = field(default_factory=list)
+    #: schemas and channels defined in intact chunks (first definition wins)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    #: schemas and channels of the summary section (used when no intact chunk defines one)
+    summary_schemas: dict[int, Schema] = field(default_factory=dict)
+    summary_channels: dict[int, Channel] = field(default_factory=dict)
+    #: (offset, record) of top-level Metadata, Attachment and Message records
+    metadata: list[tuple[int, Metadata]] = field(default_factory=list)
+    attachments: list[tuple[int, Attachment]] = field(default_factory=list)
+    loose_messages: list[tuple[int, Message]] = field(default_factory=list)
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    footer: Footer | None = None
+    complete: bool = False  #: footer and closing magic present and the summary CRC valid
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.damage) or any(not c.kept for c in self.chunks) or any(
+            c.reason for c in self.chunks)
+
+    @property
+    def kept_chunks(self) -> list[ChunkReport]:
+        return [c for c in self.chunks if c.kept]
+
+    @property
+    def dropped_chunks(self) -> list[ChunkReport]:
+        return [c for c in self.chunks if not c.kept]
+
+    def kept_messages(self) -> int:
+        return sum(c.messages for c in self.kept_chunks) + len(self.loose_messages)
+
+    def channel(self, channel_id: int) -> Channel | None:
+        return self.channels.get(channel_id) or self.summary_channels.get(channel_id)
+
+    def schema(self, schema_id: int) -> Schema | None:
+        return self.schemas.get(schema_id) or self.summary_schemas.get(schema_id)
+
+    def summary_line(self) -> str:
+        """One line: damaged ranges, dropped chunks and what recover would keep."""
+        lost = sum(r.end - r.start for r in self.damage)
+        return (f"{self.path}: damaged: {len(self.damage)} byte range(s), {lost} B, "
+                f"{len(self.dropped_chunks)} of {len(self.chunks)} chunks unreadable; "
+                f"`crankpress recover` would keep {len(self.kept_chunks)} chunks, "
+                f"{self.kept_messages()} messages")
+
+
+def _parse(data: bytes, opcode: int, length: int):
+    """Parse one top-level record body with mcap's reader; it must use exactly ``length``."""
+    stream = ReadDataStream(BytesIO(data))
+    try:
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise _Bad(f"message record of {length} B is shorter than its 22 B header")
+            record = Message.read(stream, length)
+        elif opcode == Opcode.ATTACHMENT:
+            record = Attachment.read(stream)
+            if zlib.crc32(data[:-4]) != struct.unpack_from("<I", data, len(data) - 4)[0] and data[-4:] != bytes(4):
+                raise _Bad("attachment CRC mismatch")
+        else:
+            record = _READERS[opcode](stream)
+    except _Bad:
+        raise
+    except Exception as exc:  # struct.error, EndOfFile, UnicodeDecodeError, ...
+        raise _Bad(f"{Opcode(opcode).name.lower()} record does not parse ({type(exc).__name__})") from None
+    if stream.count != length:
+        raise _Bad(f"{Opcode(opcode).name.lower()} record is {length} B but its fields take {stream.count} B")
+    return record
+
+
+def _chunk_header(buf: bytes, pos: int, size: int):
+    """The fields of a Chunk record at ``pos`` if its header is consistent, else raise _Bad."""
+    if pos + 9 > size:
+        raise _Bad("chunk record header cut off")
+    opcode, length = _HEAD.unpack_from(buf, pos)
+    body = pos + 9
+    if body + length > size:
+        raise _Bad(f"chunk record of {length} B runs past the end of the file ({size} B): truncated")
+    if length < _CHUNK_FIXED.size + 8:
+        raise _Bad(f"chunk record of {length} B is too short for its header")
+    start, end, usize, crc, clen = _CHUNK_FIXED.unpack_from(buf, body)
+    if clen > 8:
+        raise _Bad(f"chunk compression name of {clen} B")
+    p = body + _CHUNK_FIXED.size
+    try:
+        compression = bytes(buf[p:p + clen]).decode("ascii")
+    except UnicodeDecodeError:
+        raise _Bad("chunk compression name is not text") from None
+    if compression not in _COMPRESSIONS:
+        raise _Bad(f"unknown chunk compression {compression!r}")
+    p += clen
+    (dlen,) = struct.unpack_from("<Q", buf, p)
+    p += 8
+    if p + dlen != body + length:
+        raise _Bad(f"chunk record length {length} disagrees with its data length {dlen}")
+    if usize > MAX_CHUNK_BYTES:
+        raise _Bad(f"chunk claims {usize} B uncompressed")
+    return dict(start=start, end=end, usize=usize, crc=crc, compression=compression,
+                data_start=p, data_end=p + dlen, record_end=body + length)
+
+
+def _decompress(buf, h) -> bytes:
+    """The chunk's records, decompressed and CRC-checked, else raise _Bad with the cause."""
+    data = buf[h["data_start"]:h["data_end"]]
+    comp = h["compression"]
+    try:
+        if comp == "zstd":
+            # streamed and bounded: a damaged frame header cannot make it allocate its claim
+            reader = zstandard.ZstdDecompressor().stream_reader(BytesIO(bytes(data)))
+            parts, want = [], h["usize"] + 1
+            while want > 0:
+                part = reader.read(want)
+                if not part:
+                    break
+                parts.append(part)
+                want -= len(part)
+            out = b"".join(parts)
+        elif comp == "lz4":
+            if _lz4 is None:
+                raise _Bad("lz4 chunk, but the lz4 package is not installed")
+            out = _lz4.decompress(bytes(data))
+        else:
+            out = bytes(data)
+    except _Bad:
+        raise
+    except Exception as exc:
+        raise _Bad(f"bad {comp} frame ({exc})") from None
+    if len(out) != h["usize"]:
+        raise _Bad(f"decompressed to {len(out)} B, the chunk header says {h['usize']} B")
+    if h["crc"] != 0 and zlib.crc32(out) != h["crc"]:
+        raise _Bad(f"CRC mismatch (stored {h['crc']:#010x}, computed {zlib.crc32(out):#010x})")
+    return out
+
+
+def _chunk_records(data: bytes) -> list:
+    """Schema, Channel and Message records of a decompressed chunk; raise _Bad on any flaw."""
+    records, pos, n = [], 0, len(data)
+    while pos < n:
+        if pos + 9 > n:
+            raise _Bad("record header cut off inside the chunk")
+        opcode, length = _HEAD.unpack_from(data, pos)
+        if pos + 9 + length > n:
+            raise _Bad("record inside the chunk runs past the chunk's end")
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+            records.append(_parse(data[pos + 9:pos + 9 + length], opcode, length))
+        pos += 9 + length
+    return records
+
+
+def _check_chunk(buf, pos: int, size: int):
+    """(header, records) of a fully valid chunk at ``pos``, else raise _Bad."""
+    h = _chunk_header(buf, pos, size)
+    return h, _chunk_records(_decompress(buf, h))
+
+
+def _resync(buf, pos: int, size: int) -> int:
+    """Offset of the next plausible, valid chunk record after ``pos`` (or ``size``)."""
+    chunk = bytes([Opcode.CHUNK])
+    p = pos
+    while True:
+        p = buf.find(chunk, p + 1)
+        if p < 0:
+            return size
+        try:
+            _chunk_header(buf, p, size)
+            _check_chunk(buf, p, size)
+            return p
+        except _Bad:
+            continue
+
+
+def _open(path: Path):
+    from .reader import RecordingError
+
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    if path.is_dir():
+        raise RecordingError(f"{path}: a directory, not an MCAP file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            if head != MCAP_MAGIC:
+                what = "it is empty" if not head else "it does not start with the MCAP magic bytes"
+                raise RecordingError(f"{path}: not an MCAP file ({what})")
+            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+
+
+def _check_summary(buf: bytes, res: ScanResult) -> None:
+    """Validate the footer's summary CRC; a mismatch is damage of the summary section."""
+    f = res.footer
+    if f is None or f.summary_start == 0:
+        return
+    footer_pos = res.size - len(MCAP_MAGIC) - 29
+    if not (0 < f.summary_start <= footer_pos) or f.summary_crc == 0:
+        return
+    crc = zlib.crc32(buf[f.summary_start:footer_pos + 9 + 16])
+    if crc != f.summary_crc:
+        res.complete = False
+        res.damage.append(Damage(f.summary_start, res.size,
+                                 f"summary CRC mismatch (stored {f.summary_crc:#010x}, computed {crc:#010x})"))
+
+
+def scan(path) -> ScanResult:
+    """Walk ``path`` record by record; see the module docstring. Raises RecordingError only
+    for a file that is not MCAP at all (or missing)."""
+    path = Path(path)
+    buf = _open(path)
+    res = ScanResult(path=path, size=len(buf))
+    try:
+        _walk(buf, res)
+    finally:
+        buf.close()
+    return res
+
+
+def _walk(buf, res: ScanResult) -> None:
+    size = res.size
+    pos = len(MCAP_MAGIC)
+    while pos < size:
+        try:
+            if pos + 9 > size:
+                raise _Bad(f"record header cut off ({size - pos} B left): truncated")
+            opcode, length = _HEAD.unpack_from(buf, pos)
+            if opcode == Opcode.CHUNK:
+                h = _chunk_header(buf, pos, size)
+            elif pos + 9 + length > size:
+                raise _Bad(f"record (opcode {opcode:#04x}) of {length} B runs past the end of the file: truncated")
+        except _Bad as exc:
+            nxt = _resync(buf, pos, size)
+            res.damage.append(Damage(pos, nxt, str(exc)))
+            pos = nxt
+            continue
+        end = pos + 9 + length
+        if opcode == Opcode.CHUNK:
+            base = dict(offset=pos, end=end, compression=h["compression"], uncompressed_size=h["usize"],
+                        message_start_time=h["start"], message_end_time=h["end"])
+            try:
+                records = _chunk_records(_decompress(buf, h))
+            except _Bad as exc:
+                res.chunks.append(ChunkReport(kept=False, reason=str(exc), **base))
+                res.damage.append(Damage(pos, end, f"chunk dropped: {exc}"))
+                pos = end
+                continue
+            msgs = [r for r in records if isinstance(r, Message)]
+            note = ""
+            if msgs:
+                lo, hi = min(m.log_time for m in msgs), max(m.log_time for m in msgs)
+                if (lo, hi) != (h["start"], h["end"]):
+                    note = (f"header times {h['start']}..{h['end']} disagree with its messages' "
+                            f"{lo}..{hi} (header damaged; messages intact)")
+                    res.damage.append(Damage(pos, pos + 9 + 16, note))
+            for r in records:
+                if isinstance(r, Schema):
+                    res.schemas.setdefault(r.id, r)
+                elif isinstance(r, Channel):
+                    res.channels.setdefault(r.id, r)
+            res.chunks.append(ChunkReport(kept=True, reason=note, messages=len(msgs), **base))
+            pos = end
+            continue
+        try:
+            if opcode not in _READERS and opcode not in (Opcode.MESSAGE, Opcode.ATTACHMENT):
+                raise _Bad(f"unknown record opcode {opcode:#04x}")
+            record = _parse(buf[pos + 9:end], opcode, length)
+            if isinstance(record, Footer) and (end != size - len(MCAP_MAGIC) or buf[end:] != MCAP_MAGIC):
+                raise _Bad("footer not followed by the closing magic at the end of the file")
+        except _Bad as exc:
+            nxt = _resync(buf, pos, size)
+            res.damage.append(Damage(pos, nxt, str(exc)))
+            pos = nxt
+            continue
+        if isinstance(record, Header):
+            res.header = res.header or record
+        elif isinstance(record, Metadata):
+            res.metadata.append((pos, record))
+        elif isinstance(record, Attachment):
+            res.attachments.append((pos, record))
+        elif isinstance(record, Message):
+            res.loose_messages.append((pos, record))
+        elif isinstance(record, Schema):
+            res.summary_schemas.setdefault(record.id, record)
+        elif isinstance(record, Channel):
+            res.summary_channels.setdefault(record.id, record)
+        elif isinstance(record, ChunkIndex):
+            res.chunk_indexes.append(record)
+        elif isinstance(record, Footer):
+            res.footer = record
+            res.complete = True
+            pos = size
+            break
+        pos = end
+    _check_summary(buf, res)
+    _check_indexed_chunks(res)
+
+
+def _check_indexed_chunks(res: ScanResult) -> None:
+    """Chunks the summary lists that the scan did not find as chunks are reported dropped."""
+    found = {c.offset for c in res.chunks}
+    for ci in res.chunk_indexes:
+        if ci.chunk_start_offset in found:
+            continue
+        hit = next((d for d in res.damage if d.start <= ci.chunk_start_offset < d.end), None)
+        if hit is None:
+            continue
+        res.chunks.append(ChunkReport(
+            offset=ci.chunk_start_offset, end=ci.chunk_start_offset + ci.chunk_length, kept=False,
+            reason=f"in a damaged range ({hit.reason})", compression=ci.compression,
+            message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
+            uncompressed_size=ci.uncompressed_size))
+    res.chunks.sort(key=lambda c: c.offset)
+
+
+def iter_chunk_records(res: ScanResult, chunk: ChunkReport) -> Iterator:
+    """The Schema, Channel and Message records of a kept chunk, read again from the file."""
+    with open(res.path, "rb") as f:
+        f.seek(chunk.offset)
+        buf = f.read(chunk.end - chunk.offset)
+    h = _chunk_header(buf, 0, len(buf))
+    yield from _chunk_records(_decompress(buf, h))
