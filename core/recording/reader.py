@@ -8,6 +8,7 @@ tool's MCAP, cut off by a crash, newer format).
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,7 +64,7 @@ class Recording:
             reader = StreamReader(f, validate_crcs=True)
             try:
                 yield from reader.records
-            except (McapError, EOFError, ValueError, OSError) as exc:
+            except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
                 if self.complete:
                     raise RecordingError(f"{self.path}: damaged at byte {f.tell()}: {exc}") from exc
 
@@ -173,7 +174,7 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
                         metadata[section] = json.loads(record.metadata["json"])
                 elif isinstance(record, (Message, Channel, Footer)):
                     break
-        except (McapError, EOFError, ValueError) as exc:
+        except (McapError, EOFError, ValueError, struct.error) as exc:
             if root is None:
                 raise IncompleteRecordingError(
                     f"{path}: cut off or damaged near byte {f.tell()} before any data ({exc})"

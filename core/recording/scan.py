@@ -128,6 +128,7 @@ class ScanResult:
     attachments: list[tuple[int, Attachment]] = field(default_factory=list)
     loose_messages: list[tuple[int, Message]] = field(default_factory=list)
     chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
     footer: Footer | None = None
     complete: bool = False  #: footer and closing magic present and the summary CRC valid
 
@@ -249,8 +250,11 @@ def _decompress(buf, h) -> bytes:
     return out
 
 
-def _chunk_records(data: bytes) -> list:
-    """Schema, Channel and Message records of a decompressed chunk; raise _Bad on any flaw."""
+def _chunk_records(data: bytes, index: dict | None = None) -> list:
+    """Schema, Channel and Message records of a decompressed chunk; raise _Bad on any flaw.
+
+    ``index``, if given, gets channel id -> [(log_time, offset)] of the messages, as the
+    chunk's MessageIndex records should list them."""
     records, pos, n = [], 0, len(data)
     while pos < n:
         if pos + 9 > n:
@@ -259,7 +263,10 @@ def _chunk_records(data: bytes) -> list:
         if pos + 9 + length > n:
             raise _Bad("record inside the chunk runs past the chunk's end")
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-            records.append(_parse(data[pos + 9:pos + 9 + length], opcode, length))
+            record = _parse(data[pos + 9:pos + 9 + length], opcode, length)
+            records.append(record)
+            if index is not None and opcode == Opcode.MESSAGE:
+                index.setdefault(record.channel_id, []).append((record.log_time, pos))
         pos += 9 + length
     return records
 
@@ -284,6 +291,10 @@ def _resync(buf, pos: int, size: int) -> int:
             return p
         except _Bad:
             continue
+
+
+def opcode_at(buf, pos: int, size: int) -> int | None:
+    return buf[pos] if pos < size else None
 
 
 def _open(path: Path):
@@ -335,7 +346,10 @@ def scan(path) -> ScanResult:
 def _walk(buf, res: ScanResult) -> None:
     size = res.size
     pos = len(MCAP_MAGIC)
+    last_index = None  # message offsets of the kept chunk just before, for its MessageIndexes
     while pos < size:
+        if last_index is not None and opcode_at(buf, pos, size) != Opcode.MESSAGE_INDEX:
+            last_index = None
         try:
             if pos + 9 > size:
                 raise _Bad(f"record header cut off ({size - pos} B left): truncated")
@@ -354,7 +368,8 @@ def _walk(buf, res: ScanResult) -> None:
             base = dict(offset=pos, end=end, compression=h["compression"], uncompressed_size=h["usize"],
                         message_start_time=h["start"], message_end_time=h["end"])
             try:
-                records = _chunk_records(_decompress(buf, h))
+                index: dict = {}
+                records = _chunk_records(_decompress(buf, h), index)
             except _Bad as exc:
                 res.chunks.append(ChunkReport(kept=False, reason=str(exc), **base))
                 res.damage.append(Damage(pos, end, f"chunk dropped: {exc}"))
@@ -374,6 +389,7 @@ def _walk(buf, res: ScanResult) -> None:
                 elif isinstance(r, Channel):
                     res.channels.setdefault(r.id, r)
             res.chunks.append(ChunkReport(kept=True, reason=note, messages=len(msgs), **base))
+            last_index = index
             pos = end
             continue
         try:
@@ -382,6 +398,18 @@ def _walk(buf, res: ScanResult) -> None:
             record = _parse(buf[pos + 9:end], opcode, length)
             if isinstance(record, Footer) and (end != size - len(MCAP_MAGIC) or buf[end:] != MCAP_MAGIC):
                 raise _Bad("footer not followed by the closing magic at the end of the file")
+            if isinstance(record, MessageIndex) and last_index is not None and (
+                    sorted(record.records) != sorted(last_index.get(record.channel_id, []))):
+                # the chunk itself is intact (its CRC validated); only this index is wrong
+                res.damage.append(Damage(pos, end, f"message index of channel {record.channel_id} "
+                                                   "disagrees with the chunk before it"))
+                pos = end
+                continue
+            if isinstance(record, DataEnd) and record.data_section_crc != 0:
+                crc = zlib.crc32(buf[:pos])
+                if crc != record.data_section_crc:
+                    res.damage.append(Damage(0, pos, f"data section CRC mismatch (stored "
+                                                     f"{record.data_section_crc:#010x}, computed {crc:#010x})"))
         except _Bad as exc:
             nxt = _resync(buf, pos, size)
             res.damage.append(Damage(pos, nxt, str(exc)))
@@ -401,14 +429,40 @@ def _walk(buf, res: ScanResult) -> None:
             res.summary_channels.setdefault(record.id, record)
         elif isinstance(record, ChunkIndex):
             res.chunk_indexes.append(record)
+        elif isinstance(record, MetadataIndex):
+            res.metadata_indexes.append(record)
         elif isinstance(record, Footer):
             res.footer = record
             res.complete = True
             pos = size
             break
         pos = end
+    if res.footer is None and not (res.damage and res.damage[-1].end == size):
+        res.damage.append(Damage(size, size, f"the file ends at byte {size} without a footer: cut off"))
     _check_summary(buf, res)
     _check_indexed_chunks(res)
+    _indexed_metadata(buf, res)
+
+
+def _indexed_metadata(buf, res: ScanResult) -> None:
+    """Metadata records lost to damage in the walk but listed by an intact summary."""
+    found = {off for off, _ in res.metadata}
+    for mi in res.metadata_indexes:
+        off = mi.offset
+        if off in found or not any(d.start <= off < d.end for d in res.damage):
+            continue
+        if off + 9 > res.size or off + mi.length > res.size:
+            continue
+        opcode, length = _HEAD.unpack_from(buf, off)
+        if opcode != Opcode.METADATA or 9 + length != mi.length:
+            continue
+        try:
+            record = _parse(buf[off + 9:off + mi.length], opcode, length)
+        except _Bad:
+            continue
+        if record.name == mi.name:
+            res.metadata.append((off, record))
+    res.metadata.sort(key=lambda m: m[0])
 
 
 def _check_indexed_chunks(res: ScanResult) -> None:
