@@ -6,6 +6,7 @@ messages by (topic, log_time, bytes): everything kept must be in the original (n
 faked), and every chunk the damage did not touch must be kept (nothing lost).
 """
 
+import json
 import struct
 
 import numpy as np
@@ -152,6 +153,10 @@ def test_flipped_payload_byte_drops_only_that_chunk(sim, tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"chunk at byte {victim[0]}: dropped: CRC mismatch" in out
     assert main(["info", "--quick", str(bad)]) == 0  # --quick reads only the (intact) summary
+    capsys.readouterr()
+    assert main(["info", "--json", str(bad)]) == 2
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["damaged"] and [c["kept"] for c in doc["chunks"]] == [s != victim for s in spans]
     report, got = check_recovered(orig, bad, tmp_path / "fixed.mcap", untouched=lambda s: s != victim)
     assert got == set().union(*(m for s, m in orig.items() if s != victim))
     assert [c.offset for c in report.dropped_chunks] == [victim[0]]
@@ -259,7 +264,7 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
     spans = sorted(orig)
     rng = np.random.default_rng(17)
     structural = [p for s in spans for p in range(s[0], s[0] + 60)] + list(range(spans[-1][1], len(data)))
-    outcomes = {"recovered": 0, "refused": 0}
+    outcomes = {"recovered": 0, "refused": 0, "chunk_dropped": 0, "resynced": 0}
     for i in range(200):
         bad = bytearray(data)
         kind = ("flip", "flip_structural", "truncate")[i % 3]
@@ -279,8 +284,10 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
         path.write_bytes(bytes(bad))
         fixed = tmp_path / f"f{i}.mcap"
         try:
-            check_recovered(orig, path, fixed, untouched=untouched)
+            report, _ = check_recovered(orig, path, fixed, untouched=untouched)
             outcomes["recovered"] += 1
+            outcomes["chunk_dropped"] += bool(report.dropped_chunks)
+            outcomes["resynced"] += any(not d.reason.startswith("chunk dropped") for d in report.damage)
         except RecordingError as exc:
             assert f"m{i}.mcap" in str(exc)
             outcomes["refused"] += 1
@@ -291,4 +298,5 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
             assert status == 2, (kind, i)
         path.unlink()
         fixed.unlink(missing_ok=True)
-    assert outcomes["recovered"] > 150
+    assert outcomes["recovered"] > 150, outcomes
+    assert outcomes["chunk_dropped"] > 50 and outcomes["resynced"] > 50, outcomes

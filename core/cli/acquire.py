@@ -302,7 +302,15 @@ def run_info(args) -> int:
 
         res = scan(args.file)
         if res.damaged or not res.complete:
-            _print_damage(res)
+            if args.json:
+                print(json.dumps({
+                    "file": str(args.file), "damaged": True,
+                    "damage": [{"start": d.start, "end": d.end, "reason": d.reason} for d in res.damage],
+                    "chunks": [{"offset": c.offset, "end": c.end, "kept": c.kept, "reason": c.reason,
+                                "messages": c.messages} for c in res.chunks],
+                }, indent=2))
+            else:
+                _print_damage(res)
             raise RecordingError(res.summary_line())
         verified = len(res.chunks)
     rec = open_recording(args.file)
