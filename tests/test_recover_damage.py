@@ -7,7 +7,10 @@ faked), and every chunk the damage did not touch must be kept (nothing lost).
 """
 
 import json
+import os
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -138,10 +141,11 @@ def crc_mismatch_flip(path, span, tmp_path):
     raise AssertionError("no payload flip gives a CRC mismatch")
 
 
-def test_flipped_payload_byte_drops_only_that_chunk(sim, tmp_path, capsys):
+@pytest.mark.parametrize("which", [0, 1])  # chunk 0 holds the schema and channel records
+def test_flipped_payload_byte_drops_only_that_chunk(sim, tmp_path, capsys, which):
     orig = chunk_messages(sim)
     spans = sorted(orig)
-    victim = spans[1]
+    victim = spans[which]
     pos = crc_mismatch_flip(sim, victim, tmp_path)
 
     def flip(d):
@@ -164,6 +168,9 @@ def test_flipped_payload_byte_drops_only_that_chunk(sim, tmp_path, capsys):
     capsys.readouterr()
     assert main(["recover", str(bad), "-o", str(tmp_path / "cli.mcap")]) == 0
     assert f"dropped chunk at bytes {victim[0]}-{victim[1]}: CRC mismatch" in capsys.readouterr().out
+    check = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "mcap", "check",
+                            str(tmp_path / "cli.mcap")], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
 
 
 def test_zeroed_zstd_frame_header(sim, tmp_path):
