@@ -307,3 +307,24 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
         fixed.unlink(missing_ok=True)
     assert outcomes["recovered"] > 150, outcomes
     assert outcomes["chunk_dropped"] > 50 and outcomes["resynced"] > 50, outcomes
+
+
+def test_data_section_crc_is_checked_when_present(tmp_path):
+    """crankpress files leave the data-section CRC 0; a file that sets it has metadata checked."""
+    from crankpress.recording.mcap_writer import LevelledWriter
+
+    path = tmp_path / "crc.mcap"
+    with open(path, "wb") as f:
+        w = LevelledWriter(f, enable_data_crcs=True)
+        w.start(profile="crankpress", library="test")
+        w.add_metadata("crankpress", {"format_version": "1"})
+        cid = w.register_channel("/a", "protobuf", w.register_schema("crankpress.v1.X", "protobuf", b"x"))
+        w.add_message(cid, 1, b"hello", 1)
+        w.finish()
+    assert not scan(path).damaged
+    data = bytearray(path.read_bytes())
+    data[data.index(b"format_version") + 18] ^= 1  # "1" -> "0": still parses
+    path.write_bytes(bytes(data))
+    res = scan(path)
+    assert [d.reason.split(" (")[0] for d in res.damage] == ["data section CRC mismatch"]
+    assert res.kept_messages() == 1

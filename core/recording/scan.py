@@ -406,7 +406,9 @@ def _walk(buf, res: ScanResult) -> None:
                 pos = end
                 continue
             if isinstance(record, DataEnd) and record.data_section_crc != 0:
-                crc = zlib.crc32(buf[:pos])
+                crc = 0
+                for at in range(0, pos, 1 << 24):  # in pieces: memory stays bounded
+                    crc = zlib.crc32(buf[at:min(at + (1 << 24), pos)], crc)
                 if crc != record.data_section_crc:
                     res.damage.append(Damage(0, pos, f"data section CRC mismatch (stored "
                                                      f"{record.data_section_crc:#010x}, computed {crc:#010x})"))
