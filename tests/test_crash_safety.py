@@ -32,16 +32,20 @@ def test_sigkill_keeps_complete_chunks(tmp_path):
 
     rng = np.random.default_rng()
     target = int(rng.uniform(0.2, 0.8) * len(ref_bytes))
-    cut = tmp_path / "killed.mcap"
-    proc = run_record(cut)
+    final = tmp_path / "killed.mcap"
+    proc = run_record(final)
     deadline = time.monotonic() + 300
+    cut = None
     while proc.poll() is None and time.monotonic() < deadline:
-        if cut.exists() and cut.stat().st_size >= target:
+        # a recording in progress is written as killed.mcap.<random>.partial (crankpress.recording.output)
+        cut = cut or next(iter(tmp_path.glob("killed.mcap.*.partial")), None)
+        if cut is not None and cut.stat().st_size >= target:
             os.kill(proc.pid, signal.SIGKILL)
             break
         time.sleep(0.002)
     proc.wait(timeout=60)
     assert proc.returncode == -signal.SIGKILL, "record finished before it could be killed"
+    assert not final.exists()  # nothing that looks complete under the final name
     data = cut.read_bytes()
     assert 0 < len(data) < len(ref_bytes)
     assert data == ref_bytes[: len(data)]  # deterministic: the killed file is a prefix

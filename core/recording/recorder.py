@@ -20,6 +20,7 @@ from .. import FORMAT_VERSION, __version__
 from ..conventions import ns_from_s
 from . import codec
 from .mcap_writer import LevelledWriter
+from .output import AtomicOutput, OutputExistsError
 from .schema import file_descriptor_set_bytes, full_name
 
 #: MCAP header profile of crankpress recordings.
@@ -30,8 +31,8 @@ ROOT_METADATA = "crankpress"
 SECTION_PREFIX = "crankpress."
 
 
-class RecordingExistsError(FileExistsError):
-    """The output file exists; recordings are never overwritten unless asked."""
+#: The output file exists; recordings are never overwritten unless asked.
+RecordingExistsError = OutputExistsError
 
 
 class Recorder:
@@ -40,7 +41,9 @@ class Recorder:
     Parameters
     ----------
     path : str or Path
-        Output file. It must not exist unless ``overwrite`` is true.
+        Output file. It must not exist unless ``overwrite`` is true, and must not be
+        one of ``inputs``. It is written through a temporary file
+        (:mod:`crankpress.recording.output`) and appears when the recorder is closed.
     metadata : dict
         JSON-able sections (``{"engine": {...}, "test_point": {...}}``); each becomes a
         metadata record ``crankpress.<section>`` with the JSON text under key ``json``.
@@ -50,7 +53,13 @@ class Recorder:
         Longest span of log time in one chunk, s; a chunk is also closed past
         ``max_chunk_bytes`` of message data.
     overwrite : bool
-        Allow replacing an existing file.
+        Allow replacing an existing file (replaced only once the new one is complete).
+    inputs : iterable of paths
+        Files the recording is made from (an imported log, a raw recording); refused as ``path``.
+    keep_partial_as : path, optional
+        A live recording: if it fails or is interrupted (the ``with`` block ends with an
+        exception, or :meth:`abort`), the file is finished and kept under this name
+        (e.g. ``run.incomplete.mcap``) instead of being removed.
     zstd_level : int
         zstd compression level of the chunks (1: fast enough for 40 MB/s on one core).
 
@@ -80,17 +89,14 @@ class Recorder:
         chunk_s: float = 1.0,
         max_chunk_bytes: int = 64 * 1024 * 1024,
         overwrite: bool = False,
+        inputs=(),
+        keep_partial_as=None,
         zstd_level: int = 1,
     ):
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise RecordingExistsError(
-                f"{self.path} exists; crankpress never overwrites a recording "
-                "(choose another -o name, or pass --overwrite)"
-            )
-        if self.path.parent and not self.path.parent.exists():
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, "wb" if overwrite else "xb")
+        self._output = AtomicOutput(path, inputs=inputs, overwrite=overwrite, keep_partial_as=keep_partial_as,
+                                    what="a recording")
+        self.path = self._output.path
+        self._stream = open(self._output.begin(), "wb")
         self._writer = LevelledWriter(
             self._stream,
             chunk_size=2**62,  # chunks are closed by time and size below
@@ -106,6 +112,24 @@ class Recorder:
         self.message_count = 0
         self.bytes_written = 0
         self._closed = False
+        try:
+            self._start(metadata, attachments)
+        except BaseException:
+            self._stream.close()
+            self._output.abort(keep=False)
+            raise
+
+    @property
+    def temp_path(self) -> Path | None:
+        """The file being written (None once closed)."""
+        return self._output.temp_path
+
+    @property
+    def kept_path(self) -> Path | None:
+        """Where an aborted live recording was kept (None otherwise)."""
+        return self._output.kept_path
+
+    def _start(self, metadata, attachments) -> None:
         self._writer.start(profile=PROFILE, library=f"crankpress {__version__}; mcap {mcap.__version__}")
         root = {
             "format_version": str(FORMAT_VERSION),
@@ -175,20 +199,52 @@ class Recorder:
         self._chunk_t0 = None
         self._chunk_bytes = 0
 
-    def close(self) -> None:
-        """Write the summary and close the file; safe to call twice."""
-        if self._closed:
-            return
+    def _finish(self) -> None:
         self._closed = True
         try:
             self._writer.finish()
         finally:
-            self._stream.flush()
-            os.fsync(self._stream.fileno())
-            self._stream.close()
+            try:
+                self._stream.flush()
+                os.fsync(self._stream.fileno())
+            finally:
+                self._stream.close()
+
+    def close(self) -> None:
+        """Write the summary, close the file and move it into place; safe to call twice.
+
+        If it cannot be completed (disk full, another writer finished the same output
+        first), nothing is left under :attr:`path` by this recorder and the error propagates.
+        """
+        if self._closed:
+            return
+        try:
+            self._finish()
+        except BaseException:
+            self._output.abort()
+            raise
+        self._output.commit()
+
+    def abort(self) -> Path | None:
+        """End a failed recording: the file is removed, or for a live recording
+        (``keep_partial_as``) finished as far as it goes and kept under that name, which
+        is returned. Safe after :meth:`close` (does nothing)."""
+        if not self._closed:
+            try:
+                if self._output.keep_partial_as is not None:
+                    self._finish()
+                else:
+                    self._closed = True
+                    self._stream.close()
+            except Exception:  # keep what was flushed, even if the summary cannot be written
+                self._stream.close()
+        return self._output.abort()
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

@@ -1,0 +1,264 @@
+"""The one way crankpress writes an output file (recordings, derived files, tables, models).
+
+Every writer goes through :class:`AtomicOutput` (or the :func:`atomic_output` context
+manager around it):
+
+1. the output is refused if it is the same file as any input (``os.path.samefile`` when
+   both exist, resolved paths otherwise), and if it exists without ``overwrite``, before
+   anything is opened for writing;
+2. the data goes to a temporary file in the target folder, ``.NAME.<random>.partial``,
+   created exclusively (``O_EXCL``), so two writers never share one;
+3. on success it is fsynced and renamed into place: without ``overwrite`` by a hard
+   link (which fails if another writer finished first: exactly one of two concurrent
+   writers succeeds), with ``overwrite`` by ``os.replace`` (the old file is replaced
+   only now, whole);
+4. on any failure (an exception, Ctrl-C) the temporary file is removed, or, for a live
+   recording (``keep_partial_as``), kept under a name that says it is incomplete
+   (``NAME.incomplete.mcap``): a failed command never leaves a file that looks complete.
+
+A process killed outright (SIGKILL, power loss) leaves only the temporary file.
+
+Examples
+--------
+>>> import tempfile
+>>> from pathlib import Path
+>>> d = Path(tempfile.mkdtemp())
+>>> with atomic_output(d / "table.json") as tmp:
+...     _ = tmp.write_text("{}")
+>>> sorted(p.name for p in d.iterdir())
+['table.json']
+>>> try:
+...     with atomic_output(d / "table.json", inputs=[d / "table.json"], overwrite=True) as tmp:
+...         pass
+... except OutputIsInputError as exc:
+...     print(str(exc).replace(str(d), "D"))
+output D/table.json is the input D/table.json; choose another output name (crankpress never writes over its input, even with --overwrite)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import secrets
+from pathlib import Path
+
+__all__ = ["OutputExistsError", "OutputIsInputError", "AtomicOutput", "atomic_output", "atomic_outputs",
+           "check_output", "incomplete_path"]
+
+
+class OutputExistsError(FileExistsError):
+    """The output exists (and ``--overwrite`` was not given), or another writer finished it first."""
+
+
+class OutputIsInputError(ValueError):
+    """The output is the same file as one of the command's inputs."""
+
+
+def incomplete_path(path) -> Path:
+    """``run.mcap`` -> ``run.incomplete.mcap``: where an interrupted live recording is kept."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.incomplete{path.suffix}")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return a.resolve() == b.resolve()
+
+
+def check_output(path, *, inputs=(), overwrite: bool = False, what: str = "an output") -> Path:
+    """Refuse ``path`` if it is one of ``inputs``, or exists without ``overwrite``; returns it as a Path.
+
+    Raises
+    ------
+    OutputIsInputError
+        ``path`` is the same file as an input (refused with and without ``overwrite``).
+    OutputExistsError
+        ``path`` exists and not ``overwrite``.
+    IsADirectoryError
+        ``path`` is a directory.
+    """
+    path = Path(path)
+    for inp in inputs:
+        if inp is not None and _same_file(path, Path(inp)):
+            raise OutputIsInputError(f"output {path} is the input {inp}; choose another output name "
+                                     "(crankpress never writes over its input, even with --overwrite)")
+    if path.is_dir():
+        raise IsADirectoryError(f"output {path} is a directory; name a file")
+    if path.exists() and not overwrite:
+        raise OutputExistsError(f"{path} exists; crankpress never overwrites {what} "
+                                "(choose another -o name, or pass --overwrite)")
+    return path
+
+
+class AtomicOutput:
+    """One output file written through an exclusive temporary file (see the module doc).
+
+    Parameters
+    ----------
+    path : str or Path
+        The final file.
+    inputs : iterable of paths
+        The command's input files; ``path`` must be none of them.
+    overwrite : bool
+        Replace an existing ``path`` (only once the new file is complete).
+    keep_partial_as : path, optional
+        On failure keep the temporary file under this name (a live recording) instead of
+        removing it; an existing file of that name gets ``.1``, ``.2``, ... before its suffix.
+    what : str
+        What the output is, for the error messages ("a recording", "a calibration").
+
+    Use :meth:`begin` (returns the temporary path), then :meth:`commit` or :meth:`abort`.
+    """
+
+    def __init__(self, path, *, inputs=(), overwrite: bool = False, keep_partial_as=None,
+                 what: str = "an output"):
+        self.path = check_output(path, inputs=inputs, overwrite=overwrite, what=what)
+        self.overwrite = overwrite
+        self.keep_partial_as = Path(keep_partial_as) if keep_partial_as is not None else None
+        self.what = what
+        self.temp_path: Path | None = None
+        self.kept_path: Path | None = None
+        self.done = False
+
+    def begin(self) -> Path:
+        """Create the temporary file exclusively (the folder too, if missing); returns its path."""
+        folder = self.path.parent
+        folder.mkdir(parents=True, exist_ok=True)
+        hidden = "" if self.keep_partial_as is not None else "."  # a live recording's is found after a kill
+        while True:
+            tmp = folder / f"{hidden}{self.path.name}.{secrets.token_hex(4)}.partial"
+            try:
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            except FileExistsError:
+                continue
+            os.close(fd)
+            self.temp_path = tmp
+            return tmp
+
+    def commit(self) -> Path:
+        """Fsync the temporary file and move it to :attr:`path`; returns the path.
+
+        Without ``overwrite`` an output another writer finished meanwhile is kept and an
+        :class:`OutputExistsError` raised (the temporary file is removed).
+        """
+        tmp = self.temp_path
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        try:
+            if self.overwrite:
+                os.replace(tmp, self.path)
+            else:
+                self._link_new(tmp, self.path)
+        except BaseException:
+            self.abort(keep=False)
+            raise
+        self.done = True
+        _fsync_dir(self.path.parent)
+        return self.path
+
+    def _link_new(self, tmp: Path, dst: Path) -> None:
+        try:
+            os.link(tmp, dst)
+            os.unlink(tmp)
+        except FileExistsError:
+            raise OutputExistsError(f"{dst} was written by another process meanwhile; kept that one "
+                                    "(choose another -o name, or pass --overwrite)") from None
+        except OSError as exc:  # a file system without hard links
+            if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                raise
+            if dst.exists():
+                raise OutputExistsError(f"{dst} was written by another process meanwhile; kept that one") from None
+            os.rename(tmp, dst)
+
+    def abort(self, keep: bool | None = None) -> Path | None:
+        """Remove the temporary file, or keep it as :attr:`keep_partial_as`; returns the kept path."""
+        tmp, self.temp_path = self.temp_path, None
+        if tmp is None or self.done:
+            return None
+        keep = self.keep_partial_as is not None if keep is None else keep
+        if keep and tmp.exists():
+            target = self.keep_partial_as
+            for n in range(1, 1000):
+                try:
+                    os.link(tmp, target)
+                except FileExistsError:
+                    target = target.with_name(f"{self.keep_partial_as.stem}.{n}{self.keep_partial_as.suffix}")
+                    continue
+                except OSError:
+                    break
+                os.unlink(tmp)
+                self.kept_path = target
+                return target
+            self.kept_path = tmp  # cannot rename: leave it under its .partial name
+            return tmp
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        return None
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename durable (best effort: not every platform opens folders)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_output(path, *, inputs=(), overwrite: bool = False, keep_partial_as=None, what: str = "an output"):
+    """Write ``path`` atomically: yields the temporary path to write to (module doc).
+
+    The file appears under ``path`` only if the ``with`` body completes; an exception or
+    Ctrl-C removes the temporary file (or keeps it as ``keep_partial_as``) and propagates.
+    """
+    out = AtomicOutput(path, inputs=inputs, overwrite=overwrite, keep_partial_as=keep_partial_as, what=what)
+    tmp = out.begin()
+    try:
+        yield tmp
+    except BaseException:
+        out.abort()
+        raise
+    out.commit()
+
+
+@contextlib.contextmanager
+def atomic_outputs(paths, *, inputs=(), overwrite: bool = False, what: str = "an output"):
+    """Several files that appear together (a model bundle): yields their temporary paths.
+
+    Each is checked against ``inputs`` and every other before any is written. If one
+    cannot be moved into place, those already moved are removed again (when they were new).
+    """
+    outs = [AtomicOutput(p, inputs=inputs, overwrite=overwrite, what=what) for p in paths]
+    temps = []
+    try:
+        temps = [o.begin() for o in outs]
+        yield temps
+    except BaseException:
+        for o in outs:
+            o.abort()
+        raise
+    committed = []
+    try:
+        for o in outs:
+            o.commit()
+            committed.append(o)
+    except BaseException:
+        for o in outs:
+            o.abort()
+        if not overwrite:
+            for o in committed:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(o.path)
+        raise
