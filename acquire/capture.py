@@ -29,8 +29,14 @@ class RecordSummary:
         return self.duration_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
-def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_metadata=None) -> RecordSummary:
+def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_metadata=None,
+           inputs=(), keep_partial_as=None) -> RecordSummary:
     """Record every block of ``source`` into a new MCAP file at ``path``.
+
+    ``path`` appears only when the source is exhausted (see
+    :mod:`crankpress.recording.output`); ``inputs`` (the imported file) are refused as
+    ``path``. If the run fails or is interrupted the file is removed, or, given
+    ``keep_partial_as`` (a live recording), kept under that name.
 
     ``listeners`` are callables ``f(block)`` fed the same stream (live processing, live
     viewer). They are not critical: an exception in one is reported in the summary and
@@ -50,7 +56,8 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]",
     )
     shown = 0.0
-    with Recorder(path, metadata, source.attachments(), overwrite=overwrite) as rec:
+    with Recorder(path, metadata, source.attachments(), overwrite=overwrite, inputs=inputs,
+                  keep_partial_as=keep_partial_as) as rec:
         for block in source.blocks():
             rec.write(block)
             name = type(block).__name__

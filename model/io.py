@@ -35,6 +35,7 @@ True
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,9 +43,11 @@ from pathlib import Path
 import numpy as np
 
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
+from crankpress.recording.output import atomic_outputs
 
 __all__ = ["FORMAT", "save_model", "load_model", "ModelFileError", "model_document", "model_from_document",
-           "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files", "load_bundle_files"]
+           "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files", "load_bundle_files",
+           "bundle_paths"]
 
 #: Format tag in every model JSON.
 FORMAT = "crankpress.narx/1"
@@ -77,23 +80,42 @@ def _plain(obj):
 
 # ---- documents ---------------------------------------------------------------------
 
-def write_document(path, doc: dict) -> Path:
-    """Write a plain-data document: its top-level arrays into ``<stem>.npz``, the rest as JSON.
+def _write_files(files: dict, inputs=(), overwrite: bool = True) -> None:
+    """Write ``{path: bytes}`` so that all of the files appear together, or none
+    (:func:`crankpress.recording.output.atomic_outputs`; none of them may be one of ``inputs``)."""
+    paths = list(files)
+    with atomic_outputs(paths, inputs=inputs, overwrite=overwrite, what="a model file") as temps:
+        for tmp, path in zip(temps, paths, strict=True):
+            tmp.write_bytes(files[path])
 
-    ``format`` (if present) stays the first key, followed by ``weights_file`` (the npz's
-    name) when there are arrays. Returns the JSON file.
-    """
+
+def _document_files(path, doc: dict) -> tuple[Path, dict]:
+    """The JSON path of :func:`write_document` and ``{path: bytes}`` of its files."""
     json_path, npz_path = _paths(path)
-    json_path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in doc.items() if isinstance(v, np.ndarray)}
     head = {"format": doc["format"]} if "format" in doc else {}
     if arrays:
         head["weights_file"] = npz_path.name
     body = {k: _plain(v) for k, v in doc.items() if k not in arrays and k not in head}
     text = json.dumps({**head, **body}, indent=2, allow_nan=True)
+    files = {}
     if arrays:
-        np.savez(npz_path, **arrays, allow_pickle=False)
-    json_path.write_text(text + "\n", encoding="utf-8")
+        buf = io.BytesIO()
+        np.savez(buf, **arrays, allow_pickle=False)
+        files[npz_path] = buf.getvalue()
+    files[json_path] = (text + "\n").encode("utf-8")
+    return json_path, files
+
+
+def write_document(path, doc: dict, *, inputs=(), overwrite: bool = True) -> Path:
+    """Write a plain-data document: its top-level arrays into ``<stem>.npz``, the rest as JSON.
+
+    ``format`` (if present) stays the first key, followed by ``weights_file`` (the npz's
+    name) when there are arrays. Both files appear together, written atomically, and
+    neither may be one of ``inputs``. Returns the JSON file.
+    """
+    json_path, files = _document_files(path, doc)
+    _write_files(files, inputs, overwrite)
     return json_path
 
 
@@ -232,8 +254,21 @@ def _with(stem: Path, suffix: str) -> Path:
     return stem.with_name(stem.name + suffix)
 
 
-def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: dict) -> Path:
+def bundle_paths(stem) -> list[Path]:
+    """Every file a bundle at ``stem`` may have (the estimator files, their npz, baselines, curves)."""
+    stem = _stem(stem)
+    suffixes = {s.suffix for s in BUNDLE_LAYOUT.values() if s.key is None}
+    paths = [p for suffix in suffixes for p in _paths(_with(stem, suffix))]
+    return sorted(set(paths) | {_with(stem, BASELINES_SUFFIX + ".json"), _with(stem, CURVES_SUFFIX + ".json")})
+
+
+def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: dict, *,
+                      sources=(), overwrite: bool = True) -> Path:
     """Write a bundle's files (plain JSON + npz, no pickle); returns the main JSON.
+
+    Every file of the bundle appears together once all are written (atomically), or none;
+    none may be one of ``sources`` (the training recording), and without ``overwrite``
+    none may exist.
 
     Parameters
     ----------
@@ -255,20 +290,23 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
     shared.update({s.key: None for s in BUNDLE_LAYOUT.values() if s.suffix == BASELINES_SUFFIX})
     extra = {}
     main = None
+    files: dict = {}
     for name, est in estimators.items():
         slot = BUNDLE_LAYOUT.get(name)
         if slot is None or slot.kind != est.kind:
             extra[name] = {"kind": est.kind, **_plain(est.to_dict())}
         elif slot.key is None:
-            path = write_document(_with(stem, slot.suffix), {**est.to_dict(), "provenance": _plain(provenance)})
+            path, more = _document_files(_with(stem, slot.suffix), {**est.to_dict(), "provenance": _plain(provenance)})
+            files.update(more)
             main = path if name == "RAGD" else main
         else:
             doc = est.to_dict()
             shared[slot.key] = _plain(doc[slot.field] if slot.field else doc)
     if extra:
         shared["estimators"] = extra
-    _with(stem, BASELINES_SUFFIX + ".json").write_text(json.dumps(shared, indent=1))
-    _with(stem, CURVES_SUFFIX + ".json").write_text(json.dumps(curves))
+    files[_with(stem, BASELINES_SUFFIX + ".json")] = json.dumps(shared, indent=1).encode()
+    files[_with(stem, CURVES_SUFFIX + ".json")] = json.dumps(curves).encode()
+    _write_files(files, sources, overwrite)
     return main
 
 

@@ -38,8 +38,14 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
 
 
 def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False) -> int:
-    """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count."""
+    """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
+
+    ``out_path`` is written atomically and must be neither input (:mod:`crankpress.recording.output`).
+    """
     from ..process.dataset import load_cycles
+    from ..recording.output import check_output
+
+    check_output(out_path, inputs=(model_path, processed_path), overwrite=overwrite, what="a recording")
 
     bundle = load_bundle(model_path)
     cs = load_cycles(processed_path)
@@ -47,7 +53,7 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
                           "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),
                           "crankpress": __version__}
-    with Recorder(out_path, meta, overwrite=overwrite) as rec:
+    with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
         for topic, block in predicted_blocks(bundle, cs):
             rec.write(block, topic)
     return len(cs)

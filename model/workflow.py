@@ -174,9 +174,11 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 
 
-def save_bundle(stem, bundle: Bundle) -> Path:
-    """Write the bundle's files (plain JSON + npz, no pickle); returns the main JSON."""
-    return save_bundle_files(stem, bundle.estimators, bundle.inputs, bundle.curves, bundle.provenance)
+def save_bundle(stem, bundle: Bundle, *, sources=(), overwrite: bool = True) -> Path:
+    """Write the bundle's files (plain JSON + npz, no pickle) together and atomically; returns
+    the main JSON. None may be one of ``sources``; without ``overwrite`` none may exist."""
+    return save_bundle_files(stem, bundle.estimators, bundle.inputs, bundle.curves, bundle.provenance,
+                             sources=sources, overwrite=overwrite)
 
 
 def load_bundle(path) -> Bundle:

@@ -18,6 +18,7 @@ import numpy as np
 import scipy.interpolate
 
 from .. import __version__
+from ..recording.output import atomic_output
 from .edges import EdgeState, edges_step
 from .revolutions import RevolutionState, revolutions_step
 
@@ -42,12 +43,10 @@ def table_to_json(table, kind: str, version: int, array_field: str) -> str:
     return json.dumps({"kind": kind, "version": version, **d}, indent=1)
 
 
-def save_new(path, text: str, what: str) -> None:
-    """Write a calibration file; never over an existing one."""
-    path = Path(path)
-    if path.exists():
-        raise FileExistsError(f"{path} exists; choose another name for the {what}")
-    path.write_text(text)
+def save_new(path, text: str, what: str, inputs=()) -> None:
+    """Write a calibration file atomically; never over an existing one nor over one of ``inputs``."""
+    with atomic_output(path, inputs=inputs, what=f"a {what}") as tmp:
+        tmp.write_text(text)
 
 
 def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> dict:
@@ -136,9 +135,9 @@ class EncoderCalibration(LearnedTable):
     def to_json(self) -> str:
         return table_to_json(self, CALIBRATION_KIND, CALIBRATION_VERSION, "mark_deg")
 
-    def save(self, path) -> None:
-        """Write the table as JSON (never a pickle); refuses to overwrite."""
-        save_new(path, self.to_json(), "calibration")
+    def save(self, path, *, inputs=()) -> None:
+        """Write the table as JSON (never a pickle); refuses to overwrite, or to write over ``inputs``."""
+        save_new(path, self.to_json(), "calibration", inputs)
 
     @classmethod
     def load(cls, path) -> EncoderCalibration:

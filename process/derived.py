@@ -5,7 +5,7 @@ Every derived recording (``crankpress process`` on either path, ``crankpress rec
 sensor and test-point metadata, a ``provenance`` section (source file name and, for a
 finished file, its SHA-256; the calibration's source; the settings; the crankpress
 version) and the calibration table as an attachment (``encoder.json`` / ``teeth.json``).
-:func:`write_derived` writes a whole file atomically (via ``<dst>.partial``).
+:func:`write_derived` writes a whole file atomically (:mod:`crankpress.recording.output`).
 """
 
 from __future__ import annotations
@@ -74,40 +74,37 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
 
 
 def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_name: str,
-                 source_sha256: str | None = None, overwrite: bool = False) -> Recorder:
+                 source_sha256: str | None = None, overwrite: bool = False, inputs=(),
+                 keep_partial_as=None) -> Recorder:
     """Open a derived recording at ``path``, its metadata from :func:`derived_metadata`.
 
     Write the derived blocks with the recorder's ``write`` (e.g. as a
-    :class:`~crankpress.process.pipeline.LivePipeline` sink) and close it at the end.
+    :class:`~crankpress.process.pipeline.LivePipeline` sink) and close it at the end
+    (:meth:`~crankpress.recording.recorder.Recorder.abort` it on failure). ``inputs`` and
+    ``keep_partial_as`` are the recorder's.
     """
     metadata, attachments = derived_metadata(config, source_metadata=source_metadata, source_name=source_name,
                                              source_sha256=source_sha256)
-    return Recorder(path, metadata, attachments, overwrite=overwrite)
+    return Recorder(path, metadata, attachments, overwrite=overwrite, inputs=inputs, keep_partial_as=keep_partial_as)
 
 
 def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadata: dict,
                   overwrite: bool = False) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source``.
 
-    The file appears only when complete: it is written as ``<dst>.partial`` and renamed;
-    an error (or Ctrl-C) while ``blocks`` are produced removes the partial file.
+    The file appears only when complete: it is written to an exclusive temporary file
+    and renamed (:mod:`crankpress.recording.output`); an error (or Ctrl-C) while
+    ``blocks`` are produced removes the temporary file.
 
     Raises
     ------
     FileExistsError
         ``dst`` exists and not ``overwrite`` (crankpress never overwrites a recording).
+    ValueError
+        ``dst`` is ``source`` (refused even with ``overwrite``).
     """
     source, dst = Path(source), Path(dst)
-    if dst.exists() and not overwrite:
-        raise FileExistsError(f"{dst} exists; crankpress never overwrites a recording (choose another -o name)")
-    partial = dst.with_name(dst.name + ".partial")
-    with open_derived(partial, config, source_metadata=source_metadata, source_name=source.name,
-                      source_sha256=sha256_of(source), overwrite=True) as out:
-        try:
-            for d in blocks:
-                out.write(d)
-        except BaseException:
-            out.close()
-            partial.unlink(missing_ok=True)
-            raise
-    partial.replace(dst)
+    with open_derived(dst, config, source_metadata=source_metadata, source_name=source.name,
+                      source_sha256=sha256_of(source), overwrite=overwrite, inputs=(source,)) as out:
+        for d in blocks:
+            out.write(d)

@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..recording import blocks as B
+from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .coalesce import coalesce
 from .derived import write_derived
@@ -98,6 +99,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         Each gets every derived block too (e.g. a viewer).
     """
     src, dst = Path(src), Path(dst)
+    check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
     rec = open_recording(src)
     topics = [t.topic for t in rec.topics()]
     try:

@@ -81,9 +81,9 @@ class ToothCalibration(LearnedTable):
     def to_json(self) -> str:
         return table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
 
-    def save(self, path) -> None:
-        """Write the table as JSON; refuses to overwrite."""
-        save_new(path, self.to_json(), "tooth calibration")
+    def save(self, path, *, inputs=()) -> None:
+        """Write the table as JSON; refuses to overwrite, or to write over ``inputs``."""
+        save_new(path, self.to_json(), "tooth calibration", inputs)
 
     @classmethod
     def from_json(cls, text: str, origin: str = "tooth calibration") -> ToothCalibration:

@@ -122,25 +122,38 @@ def _live_processing(args, source, out, viewer_listeners):
     cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     meta = source.metadata()
     config = PipelineConfig.from_metadata(meta, calibration=cal)
-    derived = open_derived(out.with_name(out.stem + "_processed.mcap"), config, source_metadata=meta,
-                           source_name=out.name, overwrite=args.overwrite)
+    from ..recording.output import incomplete_path
+
+    path = out.with_name(out.stem + "_processed.mcap")
+    derived = open_derived(path, config, source_metadata=meta, source_name=out.name, overwrite=args.overwrite,
+                           inputs=_record_inputs(args), keep_partial_as=incomplete_path(path))
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
-def _refuses_existing(out: Path, overwrite: bool) -> bool:
-    """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given."""
-    if out.exists() and not overwrite:
-        print(f"error: {out} exists; crankpress never overwrites a recording "
-              "(choose another -o name, or pass --overwrite)", file=sys.stderr)
+def _refuses_existing(out: Path, overwrite: bool, inputs=()) -> bool:
+    """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given,
+    or ``out`` is one of ``inputs`` (refused with ``--overwrite`` too)."""
+    from ..recording.output import check_output
+
+    try:
+        check_output(out, inputs=inputs, overwrite=overwrite, what="a recording")
+    except (FileExistsError, ValueError, IsADirectoryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return True
     return False
 
 
+def _record_inputs(args) -> tuple:
+    """Files ``record`` reads (a --config, an --encoder table): never to be written over."""
+    return tuple(p for p in (getattr(args, "config", None), getattr(args, "encoder", None)) if p is not None)
+
+
 def run_record(args) -> int:
     from ..acquire.capture import record
+    from ..recording.output import incomplete_path
 
     out = args.output or _default_output(args)
-    if _refuses_existing(out, args.overwrite):
+    if _refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
     from .viewer import block_listener, open_job_viewer
 
@@ -151,11 +164,21 @@ def run_record(args) -> int:
     if getattr(args, "process", False):
         live, derived = _live_processing(args, source, out, listeners)
         listeners = [live]
-    with source:
-        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners)
+    try:
+        with source:
+            summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
+                             inputs=_record_inputs(args), keep_partial_as=incomplete_path(out))
+        if live is not None:
+            live.finish()
+            derived.close()
+    except BaseException:
+        if derived is not None:
+            derived.abort()
+        kept = [p for p in (incomplete_path(out), derived and derived.kept_path) if p and Path(p).exists()]
+        if kept:
+            print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
+        raise
     if live is not None:
-        live.finish()
-        derived.close()
         print(f"live processing wrote {derived.path}: " + ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items())))
     if viewer is not None:
         viewer.close()
@@ -221,11 +244,12 @@ def _import_source(args):
 def run_import(args) -> int:
     from ..acquire.capture import record
 
-    if _refuses_existing(args.output, args.overwrite):
+    inputs = (args.file, *(p for p in (getattr(args, "mapping", None),) if p is not None))
+    if _refuses_existing(args.output, args.overwrite, inputs):
         return 2
     source = _import_source(args)
     with source:
-        summary = record(source, args.output, overwrite=args.overwrite, progress=not args.quiet)
+        summary = record(source, args.output, overwrite=args.overwrite, progress=not args.quiet, inputs=inputs)
     print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
           f"{summary.duration_s:.2f} s of data")
     for name, count in sorted(summary.counts.items()):
@@ -364,10 +388,12 @@ def run_sim_config(args) -> int:
     if args.output is None:
         print(text)
         return 0
-    if args.output.exists():
-        print(f"error: {args.output} exists; not overwriting", file=sys.stderr)
+    from ..recording.output import atomic_output
+
+    if _refuses_existing(args.output, False):
         return 2
-    args.output.write_text(text)
+    with atomic_output(args.output, what="a configuration") as tmp:
+        tmp.write_text(text)
     print(f"wrote {args.output}")
     return 0
 

@@ -104,13 +104,18 @@ def _progress_bar(total: int, quiet: bool):
 
 def run_train(args) -> int:
     from ..model.evaluate import format_table
+    from ..model.io import bundle_paths
     from ..model.narx import NarxConfig
     from ..model.ragd import RagdConfig
     from ..model.workflow import INPUTS, Split, cycle_theta0_deg, evaluate, save_bundle, train_bundle
     from ..process.dataset import load_cycles
+    from ..recording.output import check_output
 
-    if args.output.with_suffix(".json").exists():
-        raise FileExistsError(f"{args.output.with_suffix('.json')} exists; choose another -o stem")
+    for path in bundle_paths(args.output):
+        try:
+            check_output(path, inputs=(args.file,), what="a model")
+        except FileExistsError:
+            raise FileExistsError(f"{path} exists; choose another -o stem") from None
     cs = load_cycles(args.file)
     split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
@@ -124,8 +129,7 @@ def run_train(args) -> int:
           f"testing on {len(split.test)} unseen cycles; inputs {', '.join(args.inputs)}")
     bundle = train_bundle(cs, args.inputs, split, narx=narx, ragd=ragd, baselines=not args.no_baselines,
                           progress=_progress_bar(args.epochs, args.quiet), provenance=prov)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    path = save_bundle(args.output, bundle)
+    path = save_bundle(args.output, bundle, sources=(args.file,), overwrite=False)
     summaries, _ = evaluate(bundle, cs, split.test)
     show_training(args, bundle, cs, split.test, path.stem)
     print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs})")

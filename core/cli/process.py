@@ -36,10 +36,10 @@ def run_calibrate(args) -> int:
     import numpy as np
 
     from ..process.calibration import calibrate_from_blocks
+    from ..recording.output import check_output
     from ..recording.reader import open_recording
 
-    if args.output.exists():
-        raise FileExistsError(f"{args.output} exists; choose another name for the calibration")
+    check_output(args.output, inputs=(args.file,), what="a calibration")
     rec = open_recording(args.file)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
     if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
@@ -47,7 +47,7 @@ def run_calibrate(args) -> int:
 
         tcal = learn_tooth_angles_from_blocks((b for _, _, b in rec.iter_messages(teeth[:1])),
                                               method=args.method, source=args.file.name)
-        tcal.save(args.output)
+        tcal.save(args.output, inputs=(args.file,))
         print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
               f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
         return 0
@@ -56,7 +56,7 @@ def run_calibrate(args) -> int:
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
     cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name)
-    cal.save(args.output)
+    cal.save(args.output, inputs=(args.file,))
     err = cal.mark_deg - np.arange(cal.ppr) * 360.0 / cal.ppr
     print(f"wrote {args.output}")
     print(f"  {cal.revolutions_used} revolutions used; mark errors: RMS {err.std():.4f} deg, "
@@ -103,9 +103,12 @@ def add_process(sub) -> None:
 def run_process(args) -> int:
     from ..process.offline import format_summary, process_recording
     from ..process.pipeline import recording_kind
+    from ..recording.output import check_output
     from ..recording.reader import open_recording
 
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration), overwrite=args.overwrite,
+                 what="a recording")
     try:
         kind = recording_kind(t.topic for t in open_recording(args.file).topics())
     except ValueError as e:

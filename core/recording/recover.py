@@ -8,8 +8,9 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from .reader import RecordingError, open_recording
-from .recorder import PROFILE, RecordingExistsError
+from .output import atomic_output, check_output
+from .reader import open_recording
+from .recorder import PROFILE
 
 
 @dataclass(frozen=True)
@@ -28,19 +29,17 @@ def recover(src, dst, *, overwrite: bool = False) -> RecoveryReport:
     """Copy every complete record of ``src`` into a new, finished recording ``dst``.
 
     The messages keep their channels, log times and sequence numbers; chunks are
-    re-formed. ``src`` is only read; ``dst`` must be another, new file.
+    re-formed. ``src`` is only read; ``dst`` must be another file (new unless
+    ``overwrite``), written atomically (:mod:`crankpress.recording.output`).
     """
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: recover writes a new file; choose an output other than the input")
-    if dst.exists() and not overwrite:
-        raise RecordingExistsError(f"{dst} exists; choose another output name (or --overwrite)")
+    check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
     rec = open_recording(src, allow_incomplete=True)
     counts = dict(messages=0, metadata=0, attachments=0)
     last_time = 0
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
-    with open(dst, "wb" if overwrite else "xb") as out:
+    with atomic_output(dst, inputs=(src,), overwrite=overwrite, what="a recording") as tmp, open(tmp, "wb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile=PROFILE, library=f"crankpress recover of {src.name}")
         for record in rec._records():
