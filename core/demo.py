@@ -180,7 +180,10 @@ def run_demo(args) -> int:
                 "best_epoch": bundle.curves.get("ragd_best_epoch"),
                 "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": summaries}
                            for (rpm, nm), n, summaries in tables]}
-    (out / "results.json").write_text(json.dumps(results, indent=1))
+    from .recording.output import atomic_output
+
+    with atomic_output(out / "results.json", overwrite=True, what="the demo's results") as tmp:
+        tmp.write_text(json.dumps(results, indent=1))
     print("\npaper's target: Pmax within 4 %, angle of Pmax within +-2 deg; COV of Pmax here ~9 %, so the "
           "average cycle already scores ~7-8 % with no cycle-by-cycle information")
 

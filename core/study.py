@@ -87,12 +87,9 @@ def _tp_stem(rpm, nm, seed, cycles) -> str:
 
 
 def _write_new(path: Path, writer) -> None:
-    """Write ``path`` via a temporary name, so a crash never leaves a half file to reuse."""
-    part = path.with_name(path.stem + ".partial" + path.suffix)
-    if part.exists():  # our own leftover from an interrupted run
-        part.unlink()
-    writer(part)
-    os.replace(part, path)
+    """Write ``path`` with ``writer(path)``; every crankpress writer is atomic
+    (:mod:`crankpress.recording.output`), so a crash never leaves a half file to reuse."""
+    writer(path)
 
 
 def recording_points(s: StudySettings) -> list:
@@ -386,9 +383,12 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
              "processed_files": sorted(Path(p).name for p in paths.values()),
              "total_s": time.perf_counter() - t0, "machine": _machine()}
     text = write_report(study)
-    Path(s.output).parent.mkdir(parents=True, exist_ok=True)
-    Path(s.output).write_text(text)
-    Path(s.output).with_suffix(".json").write_text(json.dumps(_jsonable(study), indent=1))
+    from .recording.output import atomic_outputs
+
+    report, data = Path(s.output), Path(s.output).with_suffix(".json")
+    with atomic_outputs([report, data], overwrite=True, what="a study report") as (tmp_report, tmp_data):
+        tmp_report.write_text(text)
+        tmp_data.write_text(json.dumps(_jsonable(study), indent=1))
     if log:
         log(summary_text(study))
     return study

@@ -103,6 +103,7 @@ class Viewer:
         self._warn = warn if warn is not None else _stderr
         self._loggers = []
         self._follower: threading.Thread | None = None
+        self._output = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
 
     @property
     def enabled(self) -> bool:
@@ -161,9 +162,21 @@ class Viewer:
                     self.fail("flushing the last values", exc)
         self._loggers = []
         rec, self.rec = self.rec, None
+        output, self._output = self._output, None
+        n_errors = len(self.errors)
         try:
             if rec is not None:
                 self._close_stream(rec, timeout_s)
+            if output is not None:
+                if rec is not None and len(self.errors) == n_errors:
+                    output.commit()
+                else:  # a failed save leaves no .rrd that looks complete
+                    output.abort()
+                    self._warn(f"warning: viewer: {output.path} not written (the save failed)")
+        except Exception as exc:
+            self.errors.append(f"saving {output.path}: {exc}")
+            self._warn(f"warning: viewer: {output.path} not written: {exc}")
+            output.abort()
         finally:
             follower, self._follower = self._follower, None
             if follower is not None:  # normally long done: it only waits for the recording to show up
@@ -335,7 +348,11 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
     url = None
     try:
         if spec.mode == "save":
-            rec.save(spec.target)
+            from ..recording.output import AtomicOutput
+
+            output = AtomicOutput(spec.target, overwrite=True, what="a viewer file")
+            rec.save(str(output.begin()))
+            viewer._output = output
         elif spec.mode == "connect":
             host, port = _connect_target(spec.target)
             if not port_open(host, port):
@@ -352,6 +369,9 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
             rec.send_blueprint(blueprint, make_active=True, make_default=True)
     except Exception as exc:
         viewer.fail(f"{spec.mode} {spec.target or ''}".strip(), exc)
+        if viewer._output is not None:
+            viewer._output.abort()
+            viewer._output = None
         return viewer
     viewer.rec = rec
     if follow and url is not None:

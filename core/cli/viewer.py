@@ -252,6 +252,9 @@ def run_view(args) -> int:
     if args.output is not None:
         if args.output.suffix != ".rrd":
             raise ValueError(f"-o must name a .rrd file, got {args.output}")
+        from ..recording.output import check_output
+
+        check_output(args.output, inputs=(args.file, args.model), overwrite=True, what="a viewer file")
         spec = ViewerSpec("save", str(args.output))
     else:
         spec = viewer_spec_from_args(args)

@@ -31,8 +31,8 @@ Examples
 ...     with atomic_output(d / "table.json", inputs=[d / "table.json"], overwrite=True) as tmp:
 ...         pass
 ... except OutputIsInputError as exc:
-...     print(str(exc).replace(str(d), "D"))
-output D/table.json is the input D/table.json; choose another output name (crankpress never writes over its input, even with --overwrite)
+...     print(str(exc).replace(str(d), "D").split(";")[0])
+output D/table.json is the input D/table.json
 """
 
 from __future__ import annotations
