@@ -145,12 +145,12 @@ class AtomicOutput:
         :class:`OutputExistsError` raised (the temporary file is removed).
         """
         tmp = self.temp_path
-        fd = os.open(tmp, os.O_RDONLY)
         try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        try:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
             if self.overwrite:
                 os.replace(tmp, self.path)
             else:
