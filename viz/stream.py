@@ -351,6 +351,8 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
             from ..recording.output import AtomicOutput
 
             output = AtomicOutput(spec.target, overwrite=True, what="a viewer file")
+            if not output.path.parent.is_dir():  # a viewer never makes folders
+                raise FileNotFoundError(f"folder {output.path.parent} does not exist")
             rec.save(str(output.begin()))
             viewer._output = output
         elif spec.mode == "connect":
