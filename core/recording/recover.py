@@ -13,8 +13,9 @@ from pathlib import Path
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
+from .output import atomic_output, check_output
 from .reader import RecordingError
-from .recorder import PROFILE, ROOT_METADATA, RecordingExistsError
+from .recorder import PROFILE, ROOT_METADATA
 from .scan import ChunkReport, Damage, ScanResult, iter_chunk_records, scan
 from .schema import PACKAGE
 
@@ -50,15 +51,13 @@ def recover(src, dst, *, overwrite: bool = False) -> RecoveryReport:
     """Copy every intact record of ``src`` into a new, finished recording ``dst``.
 
     The messages keep their channels, log times and sequence numbers; chunks are
-    re-formed. ``src`` is only read; ``dst`` must be another, new file. Raises
+    re-formed. ``src`` is only read; ``dst`` must be another file (new unless
+    ``overwrite``), written atomically (:mod:`crankpress.recording.output`). Raises
     :class:`RecordingError` (naming the file) for a file that is not an MCAP file or not a
     crankpress recording; damage is never an exception, it is reported.
     """
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: recover writes a new file; choose an output other than the input")
-    if dst.exists() and not overwrite:
-        raise RecordingExistsError(f"{dst} exists; choose another output name (or --overwrite)")
+    check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
     res = scan(src)
     if not _is_crankpress(res):
         profile = res.header.profile if res.header else "?"
@@ -71,7 +70,7 @@ def recover(src, dst, *, overwrite: bool = False) -> RecoveryReport:
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
 
-    with open(dst, "wb" if overwrite else "xb") as out:
+    with atomic_output(dst, inputs=(src,), overwrite=overwrite, what="a recording") as tmp, open(tmp, "wb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile=PROFILE, library=f"crankpress recover of {src.name}")
 
