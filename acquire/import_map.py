@@ -33,6 +33,7 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 from dataclasses import dataclass, field
@@ -97,6 +98,8 @@ class MappedFileSource(Source):
         if mapping is None:
             raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
                               "(docs/importing.md)")
+        if not (isinstance(block_s, (int, float)) and math.isfinite(block_s) and block_s > 0):
+            raise SourceError(f"--block-s must be > 0 s (got {block_s}); e.g. 0.1 for 100 ms blocks")
         return cls(path, mapping, block_s=block_s)
 
 
@@ -119,6 +122,10 @@ def load_map(path) -> ImportMap:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
+    for section in ("counters", "analog", "sampled", "csv"):
+        if section in data and not isinstance(data[section], dict):
+            raise SourceError(f"mapping {path}: {section} = {data[section]!r} is a {type(data[section]).__name__}; "
+                              f"[{section}] must be a table (docs/importing.md)")
     unknown = sorted(set(data) - {"counters", "analog", "sampled", "csv"})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
@@ -188,7 +195,7 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         ticks = v.astype(np.uint32)
         kind = CounterKind.PERIOD if t.get("kind") == "period" else CounterKind.EDGE_TIMESTAMP
         tb = float(_prop(t, props, "timebase_hz", 0.0))
-        if tb <= 0:
+        if not tb > 0 or not math.isfinite(tb):
             raise SourceError(f"{origin}: counters.{role}: no timebase_hz in the mapping or the "
                               "channel properties")
         bits = int(_prop(t, props, "bits", 32))
@@ -217,6 +224,8 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
             cols.append(v)
             fs_found.append(fs)
         fs = m.analog.get("sample_rate_hz") or next((f for f in fs_found if f), None)
+        if fs and not (math.isfinite(float(fs)) and float(fs) > 0):
+            raise SourceError(f"{origin}: analog: sample_rate_hz is {fs}; it must be > 0 Hz")
         if not fs:
             raise SourceError(f"{origin}: analog: no sample_rate_hz in the mapping and no "
                               "wf_increment property on the channels")
@@ -232,12 +241,14 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         if v.dtype.kind not in "uif":
             raise SourceError(f"{origin}: sampled.{name}: dtype {v.dtype} is not numeric")
         fs = float(t.get("sample_rate_hz") or fs or 0.0)
-        if fs <= 0:
+        if not (fs > 0 and math.isfinite(fs)):
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
                               "wf_increment or a time column)")
         edges = extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"),
                               falling=bool(t.get("falling", False)))
         timer = float(t.get("timer_hz", 80e6))
+        if not (timer > 0 and math.isfinite(timer)):
+            raise SourceError(f"{origin}: sampled.{name}: timer_hz is {timer}; it must be > 0 Hz")
         gap = find_gaps(edges, int(t.get("missing", 2)))
         for a, b in _splits(edges, block_s):
             if t.get("kind", "teeth") == "teeth":

@@ -108,8 +108,13 @@ def read_document(path) -> dict:
     json_path, _ = _paths(path)
     try:
         doc = json.loads(json_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"cannot read model file {json_path}: {exc}") from exc
+    except OSError as exc:
+        raise ModelFileError(f"{json_path}: cannot read model file ({exc.strerror or exc})") from exc
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ModelFileError(f"{json_path}: not JSON ({exc}), expected a crankpress model file") from exc
+    if not isinstance(doc, dict):
+        raise ModelFileError(f"{json_path}: a JSON {type(doc).__name__}, expected a crankpress model file "
+                             "(a JSON object)")
     if "weights_file" in doc:
         npz_path = json_path.with_name(doc["weights_file"])
         try:

@@ -55,7 +55,9 @@ def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> 
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{origin}: not JSON ({exc})") from exc
+        raise CalibrationError(f"{origin}: not JSON ({exc}), expected a crankpress {what}") from exc
+    if not isinstance(d, dict):
+        raise CalibrationError(f"{origin}: a JSON {type(d).__name__}, expected a crankpress {what} (a JSON object)")
     if d.get("kind") != kind:
         raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r})")
     if d.get("version", 0) > version:
@@ -69,7 +71,9 @@ def read_text(path) -> str:
     try:
         return Path(path).read_text()
     except OSError as exc:
-        raise CalibrationError(f"{path}: not readable ({exc})") from exc
+        raise CalibrationError(f"{path}: not readable ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{path}: not text (binary or damaged), expected a calibration .json") from None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -144,4 +144,7 @@ def load_cycles(path) -> CycleSet:
 
     rec = open_recording(path)
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
-    return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
+    try:
+        return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}; expected a processed recording (from `crankpress process`)") from None

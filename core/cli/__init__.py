@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from .. import __version__
 
@@ -34,20 +35,42 @@ def build_parser() -> argparse.ArgumentParser:
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
     for add in ACQUIRE + PROCESS + MODEL + VIZ:
         add(sub)
+    for name, command in sub.choices.items():
+        command.set_defaults(command=name)
     return parser
 
 
+def error_line(exc: BaseException) -> str:
+    """``exc`` as the one line after ``error:``: the file or option first, then what is wrong.
+
+    crankpress's own errors name their file already; an OSError gets its file name put
+    first; anything else is shown with its type (the file is added by the caller's context).
+    """
+    if isinstance(exc, OSError) and exc.filename is not None:
+        text = f"{exc.filename}: {exc.strerror or exc}"
+    else:
+        text = str(exc) or type(exc).__name__
+        if not type(exc).__module__.startswith("crankpress") and type(exc) is not ValueError:
+            text = f"{type(exc).__name__}: {text}"
+    return " ".join(text.split())
+
+
 def main(argv=None) -> int:
-    """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status."""
-    from ..acquire.sources import SourceError
-    from ..model.io import ModelFileError
-    from ..process.calibration import CalibrationError
-    from ..recording.reader import RecordingError
-    from ..recording.recorder import RecordingExistsError
+    """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status.
+
+    Every error ends as one line ``error: <file or option>: <what is wrong>`` on stderr and
+    exit status 2 (``--debug`` prints the traceback first); Ctrl-C, SIGTERM and SIGHUP
+    during a recording end it with status 130.
+    """
+    import traceback
+
+    from .options import check_inputs, input_arguments
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -55,14 +78,21 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        check_inputs(parser, args)
         return int(args.func(args) or 0)
-    except (RecordingError, RecordingExistsError, SourceError, CalibrationError, ModelFileError, FileExistsError,
-            FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()
         return 0
+    except Exception as exc:  # every error: one line, the traceback only with --debug
+        if args.debug:
+            traceback.print_exc()
+        line = error_line(exc)
+        paths = [str(p) for _, p, _ in input_arguments(parser, args)]
+        named = [v for v in vars(args).values() if isinstance(v, Path) and (str(v) in line or v.name in line)]
+        if paths and not line.startswith("-") and not named:
+            line = f"{', '.join(paths)}: {line}"  # an error from deep inside: name what was being read
+        print(f"error: {line}", file=sys.stderr)
+        return 2

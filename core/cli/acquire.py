@@ -8,7 +8,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from .options import add_command, add_output, add_write_options
+from .options import add_command, add_input, add_output, add_write_options
 
 DEFAULT_DIR = Path("recordings")
 
@@ -102,7 +102,8 @@ def add_record(sub) -> None:
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
                         "its derived topics to <output>_processed.mcap (and to the viewer)")
-    g.add_argument("--encoder", type=Path, help="encoder calibration for --process (from `crankpress calibrate`)")
+    add_input(g, "--encoder", expects="an encoder calibration .json",
+              help="encoder calibration for --process (from `crankpress calibrate`)")
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
@@ -205,7 +206,8 @@ def add_import(sub) -> None:
             "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
         ),
     )
-    p.add_argument("file", type=Path, help="input, read by the source of its suffix: "
+    add_input(p, "file", expects="a file of a suffix named in `crankpress import --help`",
+              help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     add_write_options(p, "output .mcap", required=True)
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
@@ -247,7 +249,7 @@ def add_info(sub) -> None:
         ),
         epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
     )
-    p.add_argument("file", type=Path, help="recording (.mcap)")
+    add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -327,7 +329,7 @@ def add_recover(sub) -> None:
         ),
         epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
     )
-    p.add_argument("file", type=Path, help="the interrupted recording")
+    add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
     add_write_options(p, "new output file", required=True, quiet=False)
 
 

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ..model.workflow import INPUTS
-from .options import add_command, add_output, add_quiet, add_write_options
+from .options import add_command, add_input, add_output, add_quiet, add_write_options
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
               "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
@@ -51,7 +51,7 @@ def add_train(sub) -> None:
             "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8"
         ),
     )
-    p.add_argument("file", type=Path, help="processed recording (from `crankpress process`)")
+    add_input(p, "file", expects="a processed .mcap recording", help="processed recording (from `crankpress process`)")
     add_output(p, "model stem (writes STEM.json, STEM.npz, ...)", required=True)
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
@@ -169,8 +169,8 @@ def add_evaluate(sub) -> None:
         ),
         epilog="example:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap",
     )
-    p.add_argument("model", type=Path, help="model JSON (from `crankpress train`)")
-    p.add_argument("file", type=Path, help="processed recording")
+    add_input(p, "model", expects="a model .json", help="model JSON (from `crankpress train`)")
+    add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
 
 
@@ -216,8 +216,8 @@ def add_predict(sub) -> None:
         epilog=("example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
                 "-o recordings/nominal_pred.mcap"),
     )
-    p.add_argument("model", type=Path, help="model JSON")
-    p.add_argument("file", type=Path, help="processed recording")
+    add_input(p, "model", expects="a model .json", help="model JSON")
+    add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
     add_write_options(p, "output MCAP", required=True, quiet=False)
     from .viewer import add_viewer_argument
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_command", "add_output", "add_overwrite", "add_quiet", "add_write_options"]
+__all__ = ["add_command", "add_input", "add_output", "add_overwrite", "add_quiet", "add_write_options",
+           "check_inputs"]
 
 
 def add_output(parser, help: str, *, required: bool = False, **kwargs) -> None:
@@ -47,3 +48,52 @@ def add_command(sub, name: str, run, *, help: str, description: str, epilog: str
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.set_defaults(func=run)
     return p
+
+
+def add_input(parser, *flags, expects: str, **kwargs):
+    """A file the command reads (``type=Path``); ``expects`` says what it must be ("a .mcap
+    recording"). :func:`check_inputs` refuses a missing, empty or folder path before the
+    command starts, naming the file (and option) and what was expected."""
+    action = parser.add_argument(*flags, type=Path, **kwargs)
+    action.expects = expects
+    return action
+
+
+def input_problem(path: Path, expects: str) -> str | None:
+    """What is wrong with ``path`` as an input that must be ``expects`` (None: nothing seen yet)."""
+    if path.is_dir():
+        return f"is a directory, expected {expects}"
+    if not path.exists():
+        return f"no such file, expected {expects}"
+    try:
+        with open(path, "rb") as f:
+            empty = not f.read(1)
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror}), expected {expects}"
+    if empty:
+        return f"is empty (0 bytes), expected {expects}"
+    return None
+
+
+def input_arguments(parser, args) -> list:
+    """``(action, path, expects)`` of every input file given to the subcommand of ``args``
+    (the arguments declared with :func:`add_input`)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    command = sub.choices.get(getattr(args, "command", None))
+    found = []
+    for action in command._actions if command is not None else ():
+        expects = getattr(action, "expects", None)
+        path = getattr(args, action.dest, None)
+        if expects is not None and path is not None:
+            found.append((action, Path(path), expects))
+    return found
+
+
+def check_inputs(parser, args) -> None:
+    """Raise ValueError ``PATH: what is wrong`` for the first bad input file of ``args``:
+    missing, a folder, unreadable or empty."""
+    for action, path, expects in input_arguments(parser, args):
+        problem = input_problem(Path(path), expects)
+        if problem is not None:
+            flag = f"{action.option_strings[-1]} " if action.option_strings else ""
+            raise ValueError(f"{flag}{path}: {problem}")

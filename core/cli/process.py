@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import math
 
-from .options import add_command, add_output, add_write_options
+from .options import add_command, add_input, add_output, add_write_options
 
 
 def add_calibrate(sub) -> None:
@@ -24,7 +24,7 @@ def add_calibrate(sub) -> None:
             "  crankpress calibrate recordings/coastdown.mcap -o recordings/encoder.json"
         ),
     )
-    p.add_argument("file", type=Path, help="coast-down recording (.mcap)")
+    add_input(p, "file", expects="a coast-down .mcap recording", help="coast-down recording (.mcap)")
     add_output(p, "calibration table to write (.json)", required=True)
     p.add_argument("--method", choices=("coast_down", "overrun"), default="coast_down",
                    help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
@@ -55,7 +55,10 @@ def run_calibrate(args) -> int:
     if mode not in (None, "coast_down"):
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
-    cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name)
+    try:
+        cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name)
+    except ValueError as exc:
+        raise type(exc)(f"{args.file}: {exc}") from None
     cal.save(args.output)
     err = cal.mark_deg - np.arange(cal.ppr) * 360.0 / cal.ppr
     print(f"wrote {args.output}")
@@ -84,14 +87,15 @@ def add_process(sub) -> None:
             "      -o recordings/nominal_processed.mcap"
         ),
     )
-    p.add_argument("file", type=Path, help="raw recording (.mcap)")
-    p.add_argument("--encoder", type=Path, help="encoder calibration (.json from `crankpress calibrate`); "
+    add_input(p, "file", expects="a raw .mcap recording", help="raw recording (.mcap)")
+    add_input(p, "--encoder", expects="an encoder calibration .json",
+              help="encoder calibration (.json from `crankpress calibrate`); "
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
     add_output(p, "derived recording (default: <input>_processed.mcap)")
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
-    p.add_argument("--tooth-calibration", type=Path,
+    add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
     add_write_options(p)
@@ -105,6 +109,8 @@ def run_process(args) -> int:
     from ..process.pipeline import recording_kind
     from ..recording.reader import open_recording
 
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise ValueError(f"--step must be > 0 deg (got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     try:
         kind = recording_kind(t.topic for t in open_recording(args.file).topics())

@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .options import add_command, add_output
+from .options import add_command, add_input, add_output
 
 VIEWER_HELP = ("live view in Rerun: spawn (a native viewer on this machine), connect [URL] "
                "(default rerun+http://127.0.0.1:9876/proxy), save FILE.rrd, or none (default). "
@@ -236,8 +236,8 @@ def add_view(sub) -> None:
             "  crankpress view recordings/nominal.mcap --viewer connect rerun+http://127.0.0.1:9876/proxy"
         ),
     )
-    p.add_argument("file", type=Path, help="recording (.mcap)")
-    p.add_argument("--model", type=Path, help="model file: also show its reconstruction and errors")
+    add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
+    add_input(p, "--model", expects="a model .json", help="model file: also show its reconstruction and errors")
     add_output(p, "write the view to this .rrd file instead of a viewer")
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")

@@ -170,9 +170,20 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
                         root = dict(record.metadata)
                     elif record.name.startswith(SECTION_PREFIX):
                         section = record.name[len(SECTION_PREFIX) :]
-                        metadata[section] = json.loads(record.metadata["json"])
+                        if "json" not in record.metadata:
+                            raise RecordingError(
+                                f"{path}: metadata record {record.name!r} has no 'json' entry "
+                                f"(keys {sorted(record.metadata)}); a crankpress section holds its JSON there"
+                            )
+                        try:
+                            metadata[section] = json.loads(record.metadata["json"])
+                        except ValueError as exc:
+                            raise RecordingError(f"{path}: metadata record {record.name!r}: its 'json' entry "
+                                                 f"is not JSON ({exc})") from None
                 elif isinstance(record, (Message, Channel, Footer)):
                     break
+        except RecordingError:
+            raise
         except (McapError, EOFError, ValueError) as exc:
             if root is None:
                 raise IncompleteRecordingError(
@@ -200,6 +211,8 @@ def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such file")
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a directory, expected a .mcap recording")
     metadata, root, complete, _ = _scan_head(path)
     version = int(root.get("format_version", "0"))
     if version > FORMAT_VERSION:
