@@ -8,7 +8,16 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ..recording.blocks import CounterBlock, Marker
 from ..recording.recorder import Recorder
+
+
+class StopRecording(KeyboardInterrupt):
+    """A signal (SIGTERM, SIGHUP) asking a recording to end like Ctrl-C; ``signal_name`` says which."""
+
+    def __init__(self, signal_name: str):
+        super().__init__(signal_name)
+        self.signal_name = signal_name
 
 
 @dataclass
@@ -22,6 +31,10 @@ class RecordSummary:
     wall_s: float = 0.0
     counts: dict = field(default_factory=dict)
     listener_errors: list = field(default_factory=list)
+    #: what ended the recording early ("SIGINT", "SIGTERM", "SIGHUP"), or None: it ran to its end
+    interrupted: str | None = None
+    #: 1-ppr (once per revolution) encoder edges recorded
+    revolution_edges: int = 0
 
     @property
     def realtime_factor(self) -> float:
@@ -35,6 +48,13 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
     ``listeners`` are callables ``f(block)`` fed the same stream (live processing, live
     viewer). They are not critical: an exception in one is reported in the summary and
     that listener is dropped, while the recording goes on.
+
+    Ctrl-C (KeyboardInterrupt, or :class:`StopRecording` raised by a SIGTERM/SIGHUP
+    handler) ends the recording early: the file is finished with everything recorded so
+    far, an ``/events`` Marker of kind ``interrupted`` and the metadata section
+    ``interrupted`` (``{"interrupted": true, "signal", "duration_s", "cycles",
+    "requested_cycles"}``); then the KeyboardInterrupt is raised again, carrying the
+    summary as its ``summary`` attribute.
     """
     metadata = {"source": {"name": source.name}}
     metadata.update(source.metadata())
@@ -50,27 +70,63 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]",
     )
     shown = 0.0
+    stop = None
     with Recorder(path, metadata, source.attachments(), overwrite=overwrite) as rec:
-        for block in source.blocks():
-            rec.write(block)
-            name = type(block).__name__
-            summary.counts[name] = summary.counts.get(name, 0) + 1
-            summary.duration_s = max(summary.duration_s, block.time_s)
-            for listener in list(live):
-                try:
-                    listener(block)
-                except Exception as exc:  # a viewer or live stage must never stop a recording
-                    summary.listener_errors.append(f"{listener!r}: {exc}")
-                    live.remove(listener)
-            target = min(round(block.time_s, 1), bar.total or block.time_s)
-            if target - shown >= 0.1:
-                bar.update(target - shown)
-                shown = target
+        try:
+            _write_all(source, rec, summary, live, bar, shown)
+        except KeyboardInterrupt as exc:
+            stop = exc
+            summary.interrupted = getattr(exc, "signal_name", "SIGINT")
+            _mark_interrupted(rec, summary, metadata)
         summary.messages = rec.message_count
         summary.bytes_data = rec.bytes_written
+    bar.close()
+    if stop is None:
+        summary.duration_s = max(summary.duration_s, source.duration_s or 0.0)
+    summary.wall_s = time.perf_counter() - t_start
+    if stop is not None:
+        stop.summary = summary
+        raise stop
+    return summary
+
+
+def _cycles(summary: RecordSummary) -> int:
+    """Complete engine cycles (two revolutions) between the first and last 1-ppr edge."""
+    return max(summary.revolution_edges - 1, 0) // 2
+
+
+def _mark_interrupted(rec, summary: RecordSummary, metadata: dict) -> None:
+    """The /events marker and the final ``interrupted`` metadata of a recording ended early."""
+    requested = metadata.get("test_point", {}).get("cycles")
+    cycles = _cycles(summary) if summary.revolution_edges else None
+    detail = (f"recording ended by {summary.interrupted} after {summary.duration_s:.3f} s of data"
+              + (f", {cycles} of {requested} cycles" if cycles is not None and requested else ""))
+    rec.write(Marker(time_s=summary.duration_s, kind="interrupted", detail=detail))
+    summary.counts["Marker"] = summary.counts.get("Marker", 0) + 1
+    rec.add_final_metadata("interrupted", {
+        "interrupted": True, "signal": summary.interrupted, "duration_s": summary.duration_s,
+        "cycles": cycles, "requested_cycles": requested, "messages": rec.message_count,
+    })
+
+
+def _write_all(source, rec, summary: RecordSummary, live: list, bar, shown: float) -> None:
+    """Every block of ``source`` into ``rec`` and the listeners ``live``, counted in ``summary``."""
+    for block in source.blocks():
+        rec.write(block)
+        if isinstance(block, CounterBlock) and block.channel == "rev":
+            summary.revolution_edges += len(block.ticks)
+        name = type(block).__name__
+        summary.counts[name] = summary.counts.get(name, 0) + 1
+        summary.duration_s = max(summary.duration_s, block.time_s)
+        for listener in list(live):
+            try:
+                listener(block)
+            except Exception as exc:  # a viewer or live stage must never stop a recording
+                summary.listener_errors.append(f"{listener!r}: {exc}")
+                live.remove(listener)
+        target = min(round(block.time_s, 1), bar.total or block.time_s)
+        if target - shown >= 0.1:
+            bar.update(target - shown)
+            shown = target
     if bar.total:
         bar.update(bar.total - shown)
-    bar.close()
-    summary.duration_s = max(summary.duration_s, source.duration_s or 0.0)
-    summary.wall_s = time.perf_counter() - t_start
-    return summary

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -84,7 +87,9 @@ def add_record(sub) -> None:
         description=(
             "Record raw encoder counter values and ADC codes losslessly into MCAP. "
             "The default source is the built-in simulated test bed, which also writes its "
-            "ground truth under /truth/. An existing file is never overwritten."
+            "ground truth under /truth/. An existing file is never overwritten. Ctrl-C, SIGTERM "
+            "and SIGHUP end the recording early: the file is finished with what was recorded, "
+            "marked interrupted (metadata and an /events marker), and the exit status is 130."
         ),
         epilog=(
             "examples:\n"
@@ -128,6 +133,56 @@ def _live_processing(args, source, out, viewer_listeners):
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
+@contextlib.contextmanager
+def _signals_end_recording():
+    """SIGTERM and SIGHUP end a recording like Ctrl-C while inside: the handler raises
+    :class:`~crankpress.acquire.capture.StopRecording` (once; later signals are ignored
+    while the file is being finished). The previous handlers are restored on exit."""
+    from ..acquire.capture import StopRecording
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = []
+
+    def handler(signum, frame):
+        if not fired:
+            fired.append(signum)
+            raise StopRecording(signal.Signals(signum).name)
+
+    names = [n for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    previous = {n: signal.signal(getattr(signal, n), handler) for n in names}
+    try:
+        yield
+    finally:
+        for n, h in previous.items():
+            signal.signal(getattr(signal, n), h)
+
+
+def _record_interruptible(source, out, **kwargs):
+    """``record(...)`` under :func:`_signals_end_recording`; returns ``(summary, signal name or None)``."""
+    from ..acquire.capture import record
+
+    try:
+        with _signals_end_recording():
+            return record(source, out, **kwargs), None
+    except KeyboardInterrupt as exc:
+        summary = getattr(exc, "summary", None)
+        if summary is None:  # before the file was opened: nothing to finish
+            raise
+        return summary, summary.interrupted
+
+
+def _say_interrupted(out: Path, summary, stopped: str | None) -> int:
+    """Exit status of a recording command: 0, or 130 (after one stderr line) when it was
+    ended early by Ctrl-C, SIGTERM or SIGHUP (all alike: 128 + SIGINT)."""
+    if stopped is None:
+        return 0
+    print(f"interrupted by {stopped}: {out} is complete with the {summary.duration_s:.2f} s recorded "
+          "(marked interrupted in its metadata and /events)", file=sys.stderr)
+    return 130
+
+
 def _refuses_existing(out: Path, overwrite: bool) -> bool:
     """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given."""
     if out.exists() and not overwrite:
@@ -138,8 +193,6 @@ def _refuses_existing(out: Path, overwrite: bool) -> bool:
 
 
 def run_record(args) -> int:
-    from ..acquire.capture import record
-
     out = args.output or _default_output(args)
     if _refuses_existing(out, args.overwrite):
         return 2
@@ -153,7 +206,8 @@ def run_record(args) -> int:
         live, derived = _live_processing(args, source, out, listeners)
         listeners = [live]
     with source:
-        summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners)
+        summary, stopped = _record_interruptible(source, out, overwrite=args.overwrite, progress=not args.quiet,
+                                                 listeners=listeners)
     if live is not None:
         live.finish()
         derived.close()
@@ -171,7 +225,7 @@ def run_record(args) -> int:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
     print(f"next: crankpress info {out}")
-    return 0
+    return _say_interrupted(out, summary, stopped)
 
 
 def _print_stream_counts(source) -> None:
@@ -206,7 +260,8 @@ def add_import(sub) -> None:
             "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
         ),
     )
-    add_input(p, "file", expects="a file of a suffix named in `crankpress import --help`",
+    add_input(p, "file", expects="a file of one of the known suffixes ("
+              + ", ".join(sorted(s for c in readers.values() for s in c.suffixes)) + ")",
               help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     add_write_options(p, "output .mcap", required=True)
@@ -221,20 +276,19 @@ def _import_source(args):
 
 
 def run_import(args) -> int:
-    from ..acquire.capture import record
-
     if _refuses_existing(args.output, args.overwrite):
         return 2
     source = _import_source(args)
     with source:
-        summary = record(source, args.output, overwrite=args.overwrite, progress=not args.quiet)
+        summary, stopped = _record_interruptible(source, args.output, overwrite=args.overwrite,
+                                                 progress=not args.quiet)
     print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
           f"{summary.duration_s:.2f} s of data")
     for name, count in sorted(summary.counts.items()):
         print(f"  {name:<16} {count:>7} blocks")
     _print_stream_counts(source)
     print(f"next: crankpress info {args.output}")
-    return 0
+    return _say_interrupted(args.output, summary, stopped)
 
 
 def add_info(sub) -> None:
@@ -301,6 +355,11 @@ def run_info(args) -> int:
     tp = rec.metadata.get("test_point", {})
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+    stop = rec.metadata.get("interrupted")
+    if isinstance(stop, dict) and stop.get("interrupted"):
+        cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
+                  if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
+        print(f"INTERRUPTED by {stop.get('signal', '?')} after {_short(stop.get('duration_s'))} s of data{cycles}")
     print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
     print("topics:")
     for t in topics:

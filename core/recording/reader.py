@@ -225,4 +225,26 @@ def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
             f"{path}: the recording was cut off before it was finished (no summary at the "
             f"end); run `crankpress recover {path} -o FIXED.mcap` to rewrite it whole"
         )
+    if complete:
+        metadata.update(_final_sections(path, metadata))
     return Recording(path, metadata, root, complete)
+
+
+def _final_sections(path: Path, known: dict) -> dict:
+    """Sections written at the end of a recording (``Recorder.add_final_metadata``), found
+    through the summary's metadata index; those of the head (``known``) are not read again."""
+    found = {}
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            indexes = summary.metadata_indexes if summary is not None else []
+            for index in indexes:
+                section = index.name[len(SECTION_PREFIX):]
+                if not index.name.startswith(SECTION_PREFIX) or section in known:
+                    continue
+                f.seek(index.offset)
+                record = next(iter(StreamReader(f, skip_magic=True).records))
+                found[section] = json.loads(record.metadata["json"])
+    except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
+        raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc})") from exc
+    return found

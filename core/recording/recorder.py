@@ -106,6 +106,7 @@ class Recorder:
         self.message_count = 0
         self.bytes_written = 0
         self._closed = False
+        self._final_metadata: dict = {}
         self._writer.start(profile=PROFILE, library=f"crankpress {__version__}; mcap {mcap.__version__}")
         root = {
             "format_version": str(FORMAT_VERSION),
@@ -175,12 +176,21 @@ class Recorder:
         self._chunk_t0 = None
         self._chunk_bytes = 0
 
+    def add_final_metadata(self, section: str, value) -> None:
+        """A metadata section known only at the end (e.g. ``interrupted``), written at :meth:`close`
+        after the data, before the summary (the reader finds it through the summary's index)."""
+        self._final_metadata[section] = value
+
     def close(self) -> None:
         """Write the summary and close the file; safe to call twice."""
         if self._closed:
             return
         self._closed = True
         try:
+            for section, value in self._final_metadata.items():
+                self.flush()
+                text = json.dumps(value, sort_keys=True, allow_nan=True)
+                self._writer.add_metadata(SECTION_PREFIX + section, {"json": text})
             self._writer.finish()
         finally:
             self._stream.flush()
