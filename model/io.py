@@ -159,9 +159,37 @@ def model_from_document(doc: dict, name="model") -> NarxModel:
         info = dict(doc.get("info") or {})
         if "provenance" in doc:
             info["provenance"] = doc.get("provenance") or {}
-        return NarxModel(NarxConfig.from_dict(doc["config"]), Scaling.from_dict(doc["scaling"]), W, V, info)
-    except (KeyError, ValueError) as exc:
-        raise ModelFileError(f"cannot load model {name}: {exc}") from exc
+        config, scaling = NarxConfig.from_dict(doc["config"]), Scaling.from_dict(doc["scaling"])
+        model = NarxModel(config, scaling, W, V, info)
+    except KeyError as exc:
+        raise ModelFileError(f"{name}: missing entry {exc}; not a complete crankpress model file") from exc
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ModelFileError(f"{name}: cannot load the model ({exc})") from exc
+    check_model(model, name)
+    return model
+
+
+def check_model(model: NarxModel, name="model") -> None:
+    """Refuse weights and scalings a model cannot be run with (ModelFileError naming ``name``):
+    non-finite weights, an input scaling whose length is not the number of inputs, a scale
+    that is not finite and > 0, an offset that is not finite."""
+    for key, w in (("W", model.W), ("V", model.V)):
+        if not np.all(np.isfinite(w)):
+            raise ModelFileError(f"{name}: weights {key} hold {int(np.sum(~np.isfinite(w)))} non-finite values "
+                                 "(NaN/inf); retrain the model")
+    s, n = model.scaling, model.config.n_inputs
+    for key in ("input_offset", "input_scale"):
+        v = np.asarray(getattr(s, key), dtype=np.float64)
+        if v.shape != (n,):
+            raise ModelFileError(f"{name}: scaling.{key} has {v.size} values, the model has {n} inputs; "
+                                 f"it must hold one per input")
+        if not np.all(np.isfinite(v)) or (key == "input_scale" and not np.all(v > 0)):
+            what = "finite and > 0" if key == "input_scale" else "finite"
+            raise ModelFileError(f"{name}: scaling.{key} = {v.tolist()}; every value must be {what}")
+    if not (np.isfinite(s.target_scale_bar) and s.target_scale_bar > 0):
+        raise ModelFileError(f"{name}: scaling.target_scale_bar = {s.target_scale_bar}; it must be finite and > 0")
+    if not np.isfinite(s.target_offset_bar):
+        raise ModelFileError(f"{name}: scaling.target_offset_bar = {s.target_offset_bar}; it must be finite")
 
 
 def save_model(path, model: NarxModel, provenance: dict | None = None) -> Path:
@@ -298,7 +326,14 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
     stem = _stem(path)
     kinds = estimator_kinds()
     base_path = _with(stem, BASELINES_SUFFIX + ".json")
-    shared = json.loads(base_path.read_text()) if base_path.exists() else {}
+    try:
+        shared = json.loads(base_path.read_text()) if base_path.exists() else {}
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(f"{base_path}: cannot read the bundle's baselines ({exc}); "
+                             "expected the JSON written by `crankpress train` (or no file)") from exc
+    if not isinstance(shared, dict):
+        raise ModelFileError(f"{base_path}: a JSON {type(shared).__name__}, expected the bundle's baselines "
+                             "(a JSON object)")
     estimators, provenance = {}, {}
     for name, slot in BUNDLE_LAYOUT.items():
         if slot.key is None:
@@ -318,6 +353,9 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
             raise ModelFileError(f"{base_path}: estimator {name!r} is of unknown kind {doc.get('kind')!r}")
         estimators[name] = kinds[doc["kind"]].from_dict({k: v for k, v in doc.items() if k != "kind"})
     curves_path = _with(stem, CURVES_SUFFIX + ".json")
-    curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
+    try:
+        curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(f"{curves_path}: cannot read the training curves ({exc})") from exc
     inputs = tuple(shared["inputs"]) if shared.get("inputs") else None
     return estimators, inputs, curves, provenance

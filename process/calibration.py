@@ -27,6 +27,11 @@ CALIBRATION_VERSION = 1
 #: recovers the simulator's pattern 20x better (residual 0.3 % instead of 7 % of the
 #: pattern RMS on the default coast-down, see docs/processing.md).
 SPLINE_DEGREE = 5
+#: Largest |mark angle - nominal angle| a loaded table may hold, as a fraction of the mark
+#: pitch (360/ppr deg): real encoders are off by hundredths of a degree (the simulator's
+#: 0.03 deg RMS); a quarter pitch (0.25 deg at 360 ppr) means a table of another encoder
+#: or a broken one.
+MAX_MARK_ERROR_PITCH = 0.25
 
 
 class CalibrationError(ValueError):
@@ -145,12 +150,47 @@ class EncoderCalibration(LearnedTable):
         save_new(path, self.to_json(), "calibration")
 
     @classmethod
-    def load(cls, path) -> EncoderCalibration:
+    def load(cls, path, *, ppr: int | None = None) -> EncoderCalibration:
+        """Read a table written by :meth:`save`, checked before use (CalibrationError naming the
+        file and the fault): ``ppr`` marks when given (the recording's encoder), finite,
+        increasing, each within :data:`MAX_MARK_ERROR_PITCH` of a pitch of its nominal angle."""
         d = table_fields(read_text(path), CALIBRATION_KIND, CALIBRATION_VERSION, "encoder calibration", str(path))
-        d["mark_deg"] = np.asarray(d["mark_deg"], dtype=np.float64)
-        if np.any(np.diff(d["mark_deg"]) <= 0) or not 0 <= d["mark_deg"][0] < 360 / len(d["mark_deg"]) * 2:
-            raise CalibrationError(f"{path}: mark angles are not increasing within one revolution")
-        return cls(**d)
+        try:
+            d["mark_deg"] = marks = np.asarray(d["mark_deg"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{path}: mark_deg must be a list of numbers (deg) ({exc!r})") from None
+        check_marks(marks, ppr, str(path))
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise CalibrationError(f"{path}: not an encoder calibration table ({exc})") from None
+
+
+def check_marks(marks: np.ndarray, ppr: int | None, origin: str) -> None:
+    """Refuse a mark table that cannot be right for a ``ppr`` encoder (None: any count)."""
+    if marks.ndim != 1 or marks.shape[0] < 2:
+        raise CalibrationError(f"{origin}: mark_deg must be a list of at least 2 angles, got shape {marks.shape}")
+    n = marks.shape[0]
+    if ppr is not None and n != ppr:
+        raise CalibrationError(f"{origin}: {n} marks, but the recording's encoder has {ppr} per revolution; "
+                               "use the table calibrated for this encoder")
+    if not np.all(np.isfinite(marks)):
+        raise CalibrationError(f"{origin}: mark_deg holds {int(np.sum(~np.isfinite(marks)))} non-finite values")
+    if np.any(np.diff(marks) <= 0) or not 0 <= marks[0] < 360 / n * 2 or marks[-1] >= 360:
+        raise CalibrationError(f"{origin}: mark angles are not increasing within one revolution (0 .. 360 deg)")
+    pitch = 360.0 / n
+    err = np.abs(marks - np.arange(n) * pitch)
+    if err.max() > MAX_MARK_ERROR_PITCH * pitch:
+        k = int(err.argmax())
+        raise CalibrationError(f"{origin}: mark {k} is {err[k]:.4g} deg from its nominal {k * pitch:g} deg; a table "
+                               f"may differ by at most {MAX_MARK_ERROR_PITCH * pitch:g} deg "
+                               f"({MAX_MARK_ERROR_PITCH:g} of the {pitch:g} deg pitch): is it of another encoder?")
+
+
+def encoder_ppr(metadata: dict) -> int | None:
+    """Marks per revolution of the recording's encoder (``sensors.encoder.ppr``), None if not said."""
+    ppr = metadata.get("sensors", {}).get("encoder", {}).get("ppr") if isinstance(metadata, dict) else None
+    return int(ppr) if isinstance(ppr, (int, float)) and not isinstance(ppr, bool) else None
 
 
 def collect_revolutions(blocks, ppr: int = 360):

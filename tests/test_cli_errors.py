@@ -1,6 +1,7 @@
 """Every command, given a directory, an empty file, a damaged file or a file of the wrong kind,
 ends with ONE line ``error: <file>: ...`` on stderr and exit status 2, never a traceback."""
 
+import json
 import os
 import subprocess
 import sys
@@ -175,3 +176,25 @@ def test_metadata_without_json_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.strip() == (f"error: {path}: metadata record 'crankpress.engine' has no 'json' entry (keys ['text']); "
                            "a crankpress section holds its JSON there"), err
+
+
+def test_evaluate_without_the_baselines_file(files, tmp_path, capsys):
+    import shutil
+
+    for suffix in (".json", ".npz"):  # the RAGD model alone: no STEM.baselines.json, no curves
+        shutil.copy(files / f"m{suffix}", tmp_path / f"m{suffix}")
+    status = main(["evaluate", str(tmp_path / "m.json"), str(files / "p.mcap")])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert "RAGD" in captured.out
+
+
+def test_process_refuses_a_table_of_another_encoder(files, tmp_path, capsys):
+    doc = json.loads((files / "enc.json").read_text())
+    doc["mark_deg"] = [m * 7000 for m in doc["mark_deg"]]
+    bad = tmp_path / "other.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["process", str(files / "run.mcap"), "--encoder", str(bad), "-o", str(tmp_path / "o.mcap"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {bad}: mark angles are not increasing within one revolution"), err
+    assert not (tmp_path / "o.mcap").exists()

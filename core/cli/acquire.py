@@ -121,12 +121,12 @@ def _make_source(args):
 
 def _live_processing(args, source, out, viewer_listeners):
     """The pipeline as a listener writing a derived recording beside the raw one."""
-    from ..process.calibration import EncoderCalibration
+    from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
     from ..process.pipeline import LivePipeline, PipelineConfig
 
-    cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     meta = source.metadata()
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
     config = PipelineConfig.from_metadata(meta, calibration=cal)
     derived = open_derived(out.with_name(out.stem + "_processed.mcap"), config, source_metadata=meta,
                            source_name=out.name, overwrite=args.overwrite)

@@ -112,8 +112,9 @@ def run_process(args) -> int:
     if not (math.isfinite(args.step) and args.step > 0):
         raise ValueError(f"--step must be > 0 deg (got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    rec = open_recording(args.file)
     try:
-        kind = recording_kind(t.topic for t in open_recording(args.file).topics())
+        kind = recording_kind(t.topic for t in rec.topics())
     except ValueError as e:
         raise ValueError(f"{args.file}: {e}") from None
     if kind == "teeth":
@@ -123,9 +124,9 @@ def run_process(args) -> int:
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
     else:
-        from ..process.calibration import EncoderCalibration
+        from ..process.calibration import EncoderCalibration, encoder_ppr
 
-        cal = EncoderCalibration.load(args.encoder) if args.encoder else None
+        cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
         if cal is None:
             print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
     from .viewer import block_listener, open_job_viewer
