@@ -160,15 +160,16 @@ def test_disk_full_while_processing_leaves_nothing(files, tmp_path, monkeypatch)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_disk_full_while_importing_leaves_nothing(files, tmp_path, monkeypatch):
+def test_disk_full_while_importing_leaves_nothing(files, tmp_path, monkeypatch, capsys):
     _disk_full_after(monkeypatch, 5_000)
-    with pytest.raises(OSError, match="No space left"):
-        main(["import", str(files / "log.blf"), "-o", str(tmp_path / "log.mcap"), "-q"])
+    assert main(["import", str(files / "log.blf"), "-o", str(tmp_path / "log.mcap"), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error:") and "No space left" in err[-1]
     assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("what", ["calibrate", "train", "recover"])
-def test_failed_fsync_leaves_no_output(files, tmp_path, monkeypatch, what):
+def test_failed_fsync_leaves_no_output(files, tmp_path, monkeypatch, capsys, what):
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
@@ -177,8 +178,8 @@ def test_failed_fsync_leaves_no_output(files, tmp_path, monkeypatch, what):
                       "10", "--val-cycles", "10", "--gap", "0", "--inputs", "alpha_synth", "-q"],
             "recover": ["recover", str(files / "run.mcap"), "-o", str(tmp_path / "fixed.mcap")]}[what]
     monkeypatch.setattr(os, "fsync", full)
-    with pytest.raises(OSError, match="No space left"):
-        main(argv)
+    assert main(argv) == 2  # one line on stderr, no traceback (the CLI's error handling)
+    assert "No space left" in capsys.readouterr().err.strip().splitlines()[-1]
     assert list(tmp_path.iterdir()) == []
 
 

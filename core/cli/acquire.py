@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
-from .options import add_command, add_output, add_write_options
+from .options import add_command, add_input, add_output, add_write_options
 
 DEFAULT_DIR = Path("recordings")
 
@@ -84,7 +87,9 @@ def add_record(sub) -> None:
         description=(
             "Record raw encoder counter values and ADC codes losslessly into MCAP. "
             "The default source is the built-in simulated test bed, which also writes its "
-            "ground truth under /truth/. An existing file is never overwritten."
+            "ground truth under /truth/. An existing file is never overwritten. Ctrl-C, SIGTERM "
+            "and SIGHUP end the recording early: the file is finished with what was recorded, "
+            "marked interrupted (metadata and an /events marker), and the exit status is 130."
         ),
         epilog=(
             "examples:\n"
@@ -102,7 +107,8 @@ def add_record(sub) -> None:
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
                         "its derived topics to <output>_processed.mcap (and to the viewer)")
-    g.add_argument("--encoder", type=Path, help="encoder calibration for --process (from `crankpress calibrate`)")
+    add_input(g, "--encoder", expects="an encoder calibration .json",
+              help="encoder calibration for --process (from `crankpress calibrate`)")
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
@@ -115,12 +121,12 @@ def _make_source(args):
 
 def _live_processing(args, source, out, viewer_listeners):
     """The pipeline as a listener writing a derived recording beside the raw one."""
-    from ..process.calibration import EncoderCalibration
+    from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
     from ..process.pipeline import LivePipeline, PipelineConfig
 
-    cal = EncoderCalibration.load(args.encoder) if args.encoder else None
     meta = source.metadata()
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
     config = PipelineConfig.from_metadata(meta, calibration=cal)
     from ..recording.output import incomplete_path
 
@@ -128,6 +134,63 @@ def _live_processing(args, source, out, viewer_listeners):
     derived = open_derived(path, config, source_metadata=meta, source_name=out.name, overwrite=args.overwrite,
                            inputs=_record_inputs(args), keep_partial_as=incomplete_path(path))
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
+
+
+@contextlib.contextmanager
+def _signals_end_recording():
+    """SIGINT, SIGTERM and SIGHUP end a recording like Ctrl-C while inside.
+
+    The first signal asks :func:`~crankpress.acquire.capture.record` to stop after the block
+    in hand (:func:`~crankpress.acquire.capture.request_stop`), so the writer is never cut
+    mid-chunk; a second one raises :class:`~crankpress.acquire.capture.StopRecording` at
+    once (a source that hangs). The previous handlers are restored on exit."""
+    from ..acquire.capture import StopRecording, _stop_requested, request_stop
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = []
+    _stop_requested.clear()
+
+    def handler(signum, frame):
+        fired.append(signum)
+        if len(fired) == 1:
+            request_stop(signal.Signals(signum).name)
+        elif len(fired) == 2:
+            raise StopRecording(signal.Signals(fired[0]).name)
+
+    names = [n for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)]
+    previous = {n: signal.signal(getattr(signal, n), handler) for n in names}
+    try:
+        yield
+    finally:
+        for n, h in previous.items():
+            signal.signal(getattr(signal, n), h)
+        _stop_requested.clear()
+
+
+def _record_interruptible(source, out, **kwargs):
+    """``record(...)`` under :func:`_signals_end_recording`; returns ``(summary, signal name or None)``."""
+    from ..acquire.capture import record
+
+    try:
+        with _signals_end_recording():
+            return record(source, out, **kwargs), None
+    except KeyboardInterrupt as exc:
+        summary = getattr(exc, "summary", None)
+        if summary is None:  # before the file was opened: nothing to finish
+            raise
+        return summary, summary.interrupted
+
+
+def _say_interrupted(out: Path, summary, stopped: str | None) -> int:
+    """Exit status of a recording command: 0, or 130 (after one stderr line) when it was
+    ended early by Ctrl-C, SIGTERM or SIGHUP (all alike: 128 + SIGINT)."""
+    if stopped is None:
+        return 0
+    print(f"interrupted by {stopped}: kept {out}, complete with the {summary.duration_s:.2f} s recorded "
+          "(marked interrupted in its metadata and /events)", file=sys.stderr)
+    return 130
 
 
 def _refuses_existing(out: Path, overwrite: bool, inputs=()) -> bool:
@@ -149,7 +212,6 @@ def _record_inputs(args) -> tuple:
 
 
 def run_record(args) -> int:
-    from ..acquire.capture import record
     from ..recording.output import incomplete_path
 
     out = args.output or _default_output(args)
@@ -166,11 +228,15 @@ def run_record(args) -> int:
         listeners = [live]
     try:
         with source:
-            summary = record(source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
-                             inputs=_record_inputs(args), keep_partial_as=incomplete_path(out))
+            summary, stopped = _record_interruptible(
+                source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
+                inputs=_record_inputs(args), keep_partial_as=incomplete_path(out))
         if live is not None:
-            live.finish()
-            derived.close()
+            if stopped is None:
+                live.finish()
+                derived.close()
+            else:
+                derived.abort()
     except BaseException:
         if derived is not None:
             derived.abort()
@@ -178,8 +244,11 @@ def run_record(args) -> int:
         if kept:
             print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
         raise
+    if stopped is not None:  # the recorder kept the finished file under its incomplete name
+        out = incomplete_path(out)
     if live is not None:
-        print(f"live processing wrote {derived.path}: " + ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items())))
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
+        print(f"live processing wrote {derived.kept_path or derived.path}: {counts}")
     if viewer is not None:
         viewer.close()
     size = out.stat().st_size
@@ -193,7 +262,7 @@ def run_record(args) -> int:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
     print(f"next: crankpress info {out}")
-    return 0
+    return _say_interrupted(out, summary, stopped)
 
 
 def _print_stream_counts(source) -> None:
@@ -228,7 +297,9 @@ def add_import(sub) -> None:
             "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
         ),
     )
-    p.add_argument("file", type=Path, help="input, read by the source of its suffix: "
+    add_input(p, "file", expects="a file of one of the known suffixes ("
+              + ", ".join(sorted(s for c in readers.values() for s in c.suffixes)) + ")",
+              help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     add_write_options(p, "output .mcap", required=True)
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
@@ -242,14 +313,16 @@ def _import_source(args):
 
 
 def run_import(args) -> int:
-    from ..acquire.capture import record
-
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None),) if p is not None))
     if _refuses_existing(args.output, args.overwrite, inputs):
         return 2
     source = _import_source(args)
     with source:
-        summary = record(source, args.output, overwrite=args.overwrite, progress=not args.quiet, inputs=inputs)
+        summary, stopped = _record_interruptible(source, args.output, overwrite=args.overwrite,
+                                                 progress=not args.quiet, inputs=inputs)
+    if stopped is not None:
+        print(f"interrupted by {stopped}: nothing written to {args.output} (run the import again)", file=sys.stderr)
+        return 130
     print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
           f"{summary.duration_s:.2f} s of data")
     for name, count in sorted(summary.counts.items()):
@@ -272,7 +345,7 @@ def add_info(sub) -> None:
         ),
         epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
     )
-    p.add_argument("file", type=Path, help="recording (.mcap)")
+    add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quick", action="store_true",
                    help="read only the summary; skip decompressing every chunk and checking its CRC")
@@ -356,6 +429,11 @@ def run_info(args) -> int:
     tp = rec.metadata.get("test_point", {})
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+    stop = rec.metadata.get("interrupted")
+    if isinstance(stop, dict) and stop.get("interrupted"):
+        cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
+                  if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
+        print(f"INTERRUPTED by {stop.get('signal', '?')} after {_short(stop.get('duration_s'))} s of data{cycles}")
     print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
     if verified is not None:
         print(f"integrity: {verified} chunks, every CRC verified")
@@ -388,7 +466,7 @@ def add_recover(sub) -> None:
         ),
         epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
     )
-    p.add_argument("file", type=Path, help="the interrupted recording")
+    add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
     add_write_options(p, "new output file", required=True, quiet=False)
 
 

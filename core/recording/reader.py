@@ -171,9 +171,20 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
                         root = dict(record.metadata)
                     elif record.name.startswith(SECTION_PREFIX):
                         section = record.name[len(SECTION_PREFIX) :]
-                        metadata[section] = json.loads(record.metadata["json"])
+                        if "json" not in record.metadata:
+                            raise RecordingError(
+                                f"{path}: metadata record {record.name!r} has no 'json' entry "
+                                f"(keys {sorted(record.metadata)}); a crankpress section holds its JSON there"
+                            )
+                        try:
+                            metadata[section] = json.loads(record.metadata["json"])
+                        except ValueError as exc:
+                            raise RecordingError(f"{path}: metadata record {record.name!r}: its 'json' entry "
+                                                 f"is not JSON ({exc})") from None
                 elif isinstance(record, (Message, Channel, Footer)):
                     break
+        except RecordingError:
+            raise
         except (McapError, EOFError, ValueError, struct.error) as exc:
             if root is None:
                 raise IncompleteRecordingError(
@@ -201,6 +212,8 @@ def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such file")
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a directory, expected a .mcap recording")
     metadata, root, complete, _ = _scan_head(path)
     version = int(root.get("format_version", "0"))
     if version > FORMAT_VERSION:
@@ -213,4 +226,26 @@ def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
             f"{path}: the recording was cut off before it was finished (no summary at the "
             f"end); run `crankpress recover {path} -o FIXED.mcap` to rewrite it whole"
         )
+    if complete:
+        metadata.update(_final_sections(path, metadata))
     return Recording(path, metadata, root, complete)
+
+
+def _final_sections(path: Path, known: dict) -> dict:
+    """Sections written at the end of a recording (``Recorder.add_final_metadata``), found
+    through the summary's metadata index; those of the head (``known``) are not read again."""
+    found = {}
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            indexes = summary.metadata_indexes if summary is not None else []
+            for index in indexes:
+                section = index.name[len(SECTION_PREFIX):]
+                if not index.name.startswith(SECTION_PREFIX) or section in known:
+                    continue
+                f.seek(index.offset)
+                record = next(iter(StreamReader(f, skip_magic=True).records))
+                found[section] = json.loads(record.metadata["json"])
+    except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
+        raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc})") from exc
+    return found

@@ -112,6 +112,7 @@ class Recorder:
         self.message_count = 0
         self.bytes_written = 0
         self._closed = False
+        self._final_metadata: dict = {}
         try:
             self._start(metadata, attachments)
         except BaseException:
@@ -199,9 +200,19 @@ class Recorder:
         self._chunk_t0 = None
         self._chunk_bytes = 0
 
+    def add_final_metadata(self, section: str, value) -> None:
+        """A metadata section known only at the end (e.g. ``interrupted``), written when the
+        file is finished, after the data and before the summary (the reader finds it
+        through the summary's index)."""
+        self._final_metadata[section] = value
+
     def _finish(self) -> None:
         self._closed = True
         try:
+            for section, value in self._final_metadata.items():
+                self.flush()
+                text = json.dumps(value, sort_keys=True, allow_nan=True)
+                self._writer.add_metadata(SECTION_PREFIX + section, {"json": text})
             self._writer.finish()
         finally:
             try:
