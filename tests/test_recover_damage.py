@@ -249,7 +249,10 @@ def test_not_mcap_is_a_clean_error(tmp_path, content, capsys):
     assert main(["info", str(bad)]) == 2
     assert main(["recover", str(bad), "-o", str(tmp_path / "out.mcap")]) == 2
     err = capsys.readouterr().err
-    assert "junk.mcap: not an MCAP file" in err and "Traceback" not in err
+    # the command line refuses an empty input before opening it
+    expected = "junk.mcap: is empty (0 bytes)" if not content else "junk.mcap: not an MCAP file"
+    assert len(err.strip().splitlines()) == 2  # one line per command
+    assert err.count(expected) == 2 and "Traceback" not in err
 
 
 def test_directory_and_magic_only(tmp_path):
