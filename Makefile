@@ -40,7 +40,7 @@ lock:
 	$(PYTHON) -m venv .venv-lock
 	.venv-lock/bin/python -m pip install --quiet uv==$(UV_VERSION)
 	.venv-lock/bin/uv pip compile pyproject.toml --extra test --extra lint --extra tdms \
-		--universal --python-version 3.10 --no-header --upgrade -o requirements.lock
+		--universal --python-version 3.10 --custom-compile-command "make lock" --upgrade -o requirements.lock
 	rm -rf .venv-lock
 
 test-latest:
