@@ -243,3 +243,26 @@ def test_documented_defaults_are_current():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "simulator.md").read_text()
     block = re.search(r"```toml\n(.*?)```", doc, re.S).group(1)
     assert block == SimConfig().to_toml()
+
+
+@pytest.mark.parametrize("index_deg", [-37.5, 0.7, 123.0])
+def test_index_angle_mounts_the_encoder_off_tdc(index_deg):
+    """The index edge lies index_angle_deg after the firing TDC of cylinder 1 (truth frame),
+    the marks keep their place relative to it, and the trigger is the index edge."""
+    cfg = SimConfig().replace(encoder={"index_angle_deg": index_deg})
+    tb = SimTestBed(cfg, cycles=3, seed=4)
+    md = tb.metadata()
+    assert md["sensors"]["encoder"]["index_angle_deg"] == index_deg
+    assert (md["trigger_angle_deg"] - index_deg) in (0.0, 360.0)
+    rec = _collect(tb)
+    th, t, _ = _kin(rec)
+    # angle of each edge from the 1 deg truth grid (linear in time: < 1e-3 deg), away from its ends
+    ang_rev = np.interp(tb.truth_edge_times_s("rev"), t, th)
+    want = md["trigger_angle_deg"] + 360.0 * np.arange(ang_rev.size)
+    np.testing.assert_allclose(ang_rev[1:-1], want[1:-1], atol=1e-3)
+    ang_deg = np.interp(tb.truth_edge_times_s("deg"), t, th)
+    k = np.arange(ang_deg.size)
+    want = md["trigger_angle_deg"] + 360.0 * (k // 360) + tb.mark_deg[k % 360]
+    np.testing.assert_allclose(ang_deg[5:-5], want[5:-5], atol=1e-3)
+    with pytest.raises(SimConfigError, match="index_angle_deg"):
+        SimConfig().replace(encoder={"index_angle_deg": 400.0})

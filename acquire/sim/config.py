@@ -137,6 +137,11 @@ class EncoderConfig:
     #: Share of the error variance in low harmonics (rest is mark-to-mark random).
     harmonic_fraction: float = 0.6
     n_harmonics: int = 4
+    #: Where the engine's 1 ppr index edge lies, crank deg after the firing TDC of
+    #: cylinder 1 (the encoder's mounting; the marks keep their place relative to the
+    #: index). Real engines: a fraction of a degree up to any angle. Ignored on the
+    #: coast-down rig.
+    index_angle_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -225,6 +230,8 @@ class SimConfig:
             raise SimConfigError("adc.channels: the ADC has at most 8 channels")
         if not 1.0e3 <= self.adc.sample_rate_hz <= 2.5e6:
             raise SimConfigError("adc.sample_rate_hz must lie in [1e3, 2.5e6]")
+        if not -360.0 < self.encoder.index_angle_deg < 360.0:
+            raise SimConfigError("encoder.index_angle_deg must lie in (-360, 360) deg")
         if not 0.0 <= self.encoder.error_rms_deg <= 0.1:
             raise SimConfigError("encoder.error_rms_deg must lie in [0, 0.1]")
         if self.counters.start_ticks >= 2**self.counters.bits:

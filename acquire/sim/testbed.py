@@ -120,7 +120,8 @@ class SimTestBed(Source):
 
         s_setup, s_cycles, s_noise = np.random.SeedSequence(self.seed).spawn(3)
         rng = np.random.default_rng(s_setup)
-        self.trigger_angle_deg = 360.0 * float(rng.integers(0, 2))
+        self._index_deg = float(cfg.encoder.index_angle_deg) if mode != "coast_down" else 0.0
+        self.trigger_angle_deg = self._index_deg + 360.0 * float(rng.integers(0, 2))
         drawn_start = int(rng.integers(0, 2**cfg.counters.bits))
         ps = cfg.pressure_sensor
         self._gain_rel = rng.uniform(-ps.gain_error_max_rel, ps.gain_error_max_rel, n_cyl)
@@ -290,7 +291,7 @@ class SimTestBed(Source):
                 "adc": {"channels": adc_chans, "sample_rate_hz": cfg.adc.sample_rate_hz,
                         "bits": cfg.adc.bits, "range_v": cfg.adc.range_v},
                 "encoder": {"ppr": cfg.encoder.ppr, "index_ppr": 1,
-                            "index_angle_deg": 0.0, "serial": f"sim-{cfg.encoder.seed}"},
+                            "index_angle_deg": self._index_deg, "serial": f"sim-{cfg.encoder.seed}"},
                 "counters": {"timebase_hz": cfg.counters.timebase_hz,
                              "bits": cfg.counters.bits, "kind": "edge_timestamp",
                              "channels": {"rev": "1 ppr", "deg": f"{cfg.encoder.ppr} ppr"},
@@ -327,7 +328,7 @@ class SimTestBed(Source):
     def _edge_targets_deg(self, a_deg, b_deg, include_a):
         """Index and fine-mark angles (deg) in ``(a, b]`` (``[a, b]`` if include_a)."""
         r0, r1 = int(math.floor(a_deg / 360.0)) - 1, int(math.floor(b_deg / 360.0)) + 1
-        revs = 360.0 * np.arange(r0, r1 + 1, dtype=np.float64)
+        revs = 360.0 * np.arange(r0, r1 + 1, dtype=np.float64) + self._index_deg
         marks = (revs[:, None] + self.mark_deg[None, :]).ravel()
         sel = (marks >= a_deg) if include_a else (marks > a_deg)
         rsel = (revs >= a_deg) if include_a else (revs > a_deg)
