@@ -4,6 +4,7 @@
 #   make lock         re-resolve requirements.lock from the ranges in pyproject.toml
 #   make test-latest  the suite against the newest versions the ranges allow (.venv-latest)
 #   make lint         ruff: lint and import order
+#   make fuzz         the fuzz tests with 1000 mutated files per input kind
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -11,7 +12,7 @@ STAMP := $(VENV)/.installed-stamp
 LATEST := .venv-latest
 UV_VERSION := 0.13.15
 
-.PHONY: demo test lint bench lock test-latest clean-venv
+.PHONY: demo test lint bench fuzz lock test-latest clean-venv
 
 $(STAMP): pyproject.toml requirements.lock
 	rm -rf $(VENV)
@@ -30,6 +31,10 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# the fuzz tests of `make test` with 1000 mutated files per input kind (tests/test_fuzz.py)
+fuzz: $(STAMP)
+	CRANKPRESS_FUZZ_N=1000 $(BIN)/python -m pytest -q tests/test_fuzz.py tests/test_recover_damage.py -k fuzz
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

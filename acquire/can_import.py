@@ -42,11 +42,19 @@ def _open_log(path):
 def read_can_log(path) -> Iterator:
     """Yield the ``can.Message`` frames of a log file, in file order."""
     path = Path(path)
+    n = 0
     with _open_log(path) as reader:
-        try:
-            yield from reader
-        except (ValueError, IndexError, KeyError, OSError) as exc:
-            raise SourceError(f"{path}: damaged CAN log: {exc}") from exc
+        it = iter(reader)
+        while True:
+            try:
+                msg = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # each format's parser fails its own way (zlib.error, struct.error ...)
+                raise SourceError(f"{path}: damaged CAN log after {n} frames: {type(exc).__name__}: {exc}; "
+                                  "the frames before the damage can be imported from a truncated copy") from exc
+            n += 1
+            yield msg
 
 
 class CanLogSource(Source):

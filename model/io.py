@@ -138,12 +138,19 @@ def read_document(path) -> dict:
         raise ModelFileError(f"{json_path}: a JSON {type(doc).__name__}, expected a crankpress model file "
                              "(a JSON object)")
     if "weights_file" in doc:
-        npz_path = json_path.with_name(doc["weights_file"])
+        name = doc["weights_file"]
+        if not isinstance(name, str) or not name or Path(name).name != name:
+            raise ModelFileError(f"{json_path}: weights_file is {name!r}; expected the name of the .npz file "
+                                 "beside it")
+        npz_path = json_path.with_name(name)
         try:
             with np.load(npz_path, allow_pickle=False) as z:
                 doc.update({k: np.array(z[k], dtype=np.float64) for k in z.files})
-        except (OSError, ValueError) as exc:
-            raise ModelFileError(f"cannot load model {json_path}: {exc}") from exc
+        except OSError as exc:
+            raise ModelFileError(f"{npz_path}: cannot read the model weights ({exc.strerror or exc})") from exc
+        except Exception as exc:  # a damaged archive fails in zipfile, zlib or numpy, each its own way
+            raise ModelFileError(f"{npz_path}: damaged model weights ({type(exc).__name__}: {exc}); "
+                                 f"train the model again or restore {npz_path.name}") from exc
     return doc
 
 
@@ -343,6 +350,20 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
     return main
 
 
+def _estimator(cls, doc, file: Path, name: str):
+    """``cls.from_dict(doc)``; a malformed document is a ModelFileError naming the file and estimator."""
+    if not isinstance(doc, dict):
+        raise ModelFileError(f"{file}: estimator {name!r} is a JSON {type(doc).__name__}, expected an object")
+    try:
+        return cls.from_dict(doc)
+    except ModelFileError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        what = f"missing key {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+        raise ModelFileError(f"{file}: estimator {name!r} cannot be read ({what}); expected the file "
+                             "`crankpress train` writes") from exc
+
+
 def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
     """Inverse of :func:`save_bundle_files` (``path``: the main JSON or the stem).
 
@@ -382,18 +403,29 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
             if name == "RAGD":
                 provenance = doc.get("provenance") or {}
             doc.setdefault("provenance", {})
-            estimators[name] = kinds[slot.kind].from_dict(doc)
+            estimators[name] = _estimator(kinds[slot.kind], doc, file, name)
         elif shared.get(slot.key):
             value = shared[slot.key]
-            estimators[name] = kinds[slot.kind].from_dict({slot.field: value} if slot.field else value)
-    for name, doc in (shared.get("estimators") or {}).items():
-        if doc.get("kind") not in kinds:
-            raise ModelFileError(f"{base_path}: estimator {name!r} is of unknown kind {doc.get('kind')!r}")
-        estimators[name] = kinds[doc["kind"]].from_dict({k: v for k, v in doc.items() if k != "kind"})
+            estimators[name] = _estimator(kinds[slot.kind], {slot.field: value} if slot.field else value,
+                                          base_path, name)
+    others = shared.get("estimators") or {}
+    if not isinstance(others, dict):
+        raise ModelFileError(f"{base_path}: estimators is a {type(others).__name__}, expected a JSON object")
+    for name, doc in others.items():
+        if not isinstance(doc, dict) or doc.get("kind") not in kinds:
+            raise ModelFileError(f"{base_path}: estimator {name!r} is of unknown kind "
+                                 f"{doc.get('kind') if isinstance(doc, dict) else doc!r}")
+        estimators[name] = _estimator(kinds[doc["kind"]], {k: v for k, v in doc.items() if k != "kind"},
+                                      base_path, name)
     curves_path = _with(stem, CURVES_SUFFIX + ".json")
     try:
         curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
     except (OSError, ValueError) as exc:
         raise ModelFileError(f"{curves_path}: cannot read the training curves ({exc})") from exc
-    inputs = tuple(shared["inputs"]) if shared.get("inputs") else None
+    inputs = shared.get("inputs") or None
+    if inputs is not None:
+        if not isinstance(inputs, list) or not all(isinstance(v, str) for v in inputs):
+            raise ModelFileError(f"{base_path}: inputs is {inputs!r}; expected a list of input names "
+                                 "such as [\"omega\", \"alpha\"]")
+        inputs = tuple(inputs)
     return estimators, inputs, curves, provenance

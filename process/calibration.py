@@ -64,9 +64,13 @@ def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> 
         raise CalibrationError(f"{origin}: a JSON {type(d).__name__}, expected a crankpress {what} (a JSON object)")
     if d.get("kind") != kind:
         raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r})")
-    if d.get("version", 0) > version:
+    got = d.get("version", 0)
+    if not isinstance(got, int) or isinstance(got, bool) or got < 0:
+        raise CalibrationError(f"{origin}: version is {got!r}; expected a whole number (this crankpress writes "
+                               f"{version})")
+    if got > version:
         raise CalibrationError(f"{origin}: {what} version {d['version']} is newer than this crankpress")
-    d.pop("kind"), d.pop("version")
+    d.pop("kind"), d.pop("version", None)
     return d
 
 

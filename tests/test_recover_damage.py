@@ -266,8 +266,9 @@ def test_directory_and_magic_only(tmp_path):
 
 
 def test_fuzz_single_flips_and_truncations(small, tmp_path):
-    """~200 seeded mutations: recover raises nothing but RecordingError, keeps every
-    untouched chunk, invents nothing; info flags every touched chunk and every cut."""
+    """200 seeded mutations (``CRANKPRESS_FUZZ_N`` in ``make fuzz``): recover raises nothing but
+    RecordingError, keeps every untouched chunk, invents nothing; info flags every touched chunk
+    and every cut."""
     orig = chunk_messages(small)
     assert len(orig) >= 12
     data = small.read_bytes()
@@ -275,7 +276,8 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
     rng = np.random.default_rng(17)
     structural = [p for s in spans for p in range(s[0], s[0] + 60)] + list(range(spans[-1][1], len(data)))
     outcomes = {"recovered": 0, "refused": 0, "chunk_dropped": 0, "resynced": 0}
-    for i in range(200):
+    n_cases = max(200, int(os.environ.get("CRANKPRESS_FUZZ_N", "0")))  # `make fuzz`: 1000
+    for i in range(n_cases):
         bad = bytearray(data)
         kind = ("flip", "flip_structural", "truncate")[i % 3]
         if kind == "truncate":
@@ -308,8 +310,8 @@ def test_fuzz_single_flips_and_truncations(small, tmp_path):
             assert status == 2, (kind, i)
         path.unlink()
         fixed.unlink(missing_ok=True)
-    assert outcomes["recovered"] > 150, outcomes
-    assert outcomes["chunk_dropped"] > 50 and outcomes["resynced"] > 50, outcomes
+    assert outcomes["recovered"] > 0.75 * n_cases, outcomes
+    assert outcomes["chunk_dropped"] > 0.25 * n_cases and outcomes["resynced"] > 0.25 * n_cases, outcomes
 
 
 def test_data_section_crc_is_checked_when_present(tmp_path):

@@ -17,6 +17,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from zstandard import ZstdError
 
 from .. import FORMAT_VERSION
 from . import codec
@@ -25,6 +26,10 @@ from .schema import PACKAGE
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
+
+
+#: What the mcap reader raises on a damaged file (bad lengths, CRCs, zstd frames, cut-off records).
+_DAMAGE = (McapError, EOFError, ValueError, OSError, OverflowError, struct.error, ZstdError)
 
 class RecordingError(ValueError):
     """A file cannot be read as a crankpress recording; the message names file and cause."""
@@ -64,7 +69,7 @@ class Recording:
             reader = StreamReader(f, validate_crcs=True)
             try:
                 yield from reader.records
-            except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+            except _DAMAGE as exc:
                 if self.complete:
                     raise RecordingError(f"{self.path}: damaged at byte {f.tell()}: {exc}") from exc
 
@@ -85,6 +90,10 @@ class Recording:
                     )
                 channels[record.id] = (record.topic, name[len(PACKAGE) + 1 :])
             elif isinstance(record, Message):
+                if record.channel_id not in channels:
+                    raise RecordingError(f"{self.path}: message {record.sequence} (log time {record.log_time} ns) "
+                                         f"names channel {record.channel_id}, which no record before it defines; "
+                                         "the file is damaged: try `crankpress recover`")
                 topic, message = channels[record.channel_id]
                 if wanted is not None and topic not in wanted:
                     continue
@@ -185,7 +194,7 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
                     break
         except RecordingError:
             raise
-        except (McapError, EOFError, ValueError, struct.error) as exc:
+        except _DAMAGE as exc:
             if root is None:
                 raise IncompleteRecordingError(
                     f"{path}: cut off or damaged near byte {f.tell()} before any data ({exc})"
