@@ -67,7 +67,7 @@ def truth_grid(blocks):
 
 def test_unwrap_kernel_matches_numpy_reference_across_wrap():
     cfg = SimConfig().replace(counters={"start_ticks": 2**32 - 80_000_000})  # wraps after 1 s
-    bed = SimTestBed(cfg, speed_rpm=1000, load_nm=10, cycles=20, seed=1)
+    bed = SimTestBed(cfg, speed_rpm=1000, load_nm=10, cycles=20, seed=1, keep_edge_times=True)
     blocks = counters(bed.blocks())
     state, ticks = EdgeState(), {"rev": [], "deg": []}
     for b in blocks:

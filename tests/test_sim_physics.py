@@ -165,7 +165,7 @@ def test_encoder_pattern_and_edge_times(nominal):
 def test_counter_wrap_decodes_exactly():
     start = 2**32 - int(0.3 * TB)
     cfg = SimConfig().replace(counters={"start_ticks": start})
-    tb = SimTestBed(cfg, cycles=6, seed=4)
+    tb = SimTestBed(cfg, cycles=6, seed=4, keep_edge_times=True)
     rec = _collect(tb)
     raw = _edges(rec, "deg")
     assert raw.dtype == np.uint32
@@ -250,7 +250,7 @@ def test_index_angle_mounts_the_encoder_off_tdc(index_deg):
     """The index edge lies index_angle_deg after the firing TDC of cylinder 1 (truth frame),
     the marks keep their place relative to it, and the trigger is the index edge."""
     cfg = SimConfig().replace(encoder={"index_angle_deg": index_deg})
-    tb = SimTestBed(cfg, cycles=3, seed=4)
+    tb = SimTestBed(cfg, cycles=3, seed=4, keep_edge_times=True)
     md = tb.metadata()
     assert md["sensors"]["encoder"]["index_angle_deg"] == index_deg
     assert (md["trigger_angle_deg"] - index_deg) in (0.0, 360.0)

@@ -68,6 +68,9 @@ class SimTestBed(Source):
     mode : {"test_point", "coast_down"}
     block_s : float
         Data per block, s.
+    keep_edge_times : bool
+        Keep the exact edge times for :meth:`truth_edge_times_s` (tests; memory grows
+        with the recording's length).
     """
 
     name = "sim"
@@ -102,7 +105,7 @@ class SimTestBed(Source):
 
     def __init__(self, config: SimConfig | None = None, *, speed_rpm: float = 1000.0,
                  load_nm: float = 10.0, cycles: int = 400, seed: int = 0,
-                 mode: str = "test_point", block_s: float = 0.1):
+                 mode: str = "test_point", block_s: float = 0.1, keep_edge_times: bool = False):
         if mode not in ("test_point", "coast_down"):
             raise SourceError(f"mode must be 'test_point' or 'coast_down', not {mode!r}")
         if cycles < 1 or speed_rpm <= 0 or block_s <= 0:
@@ -114,6 +117,7 @@ class SimTestBed(Source):
         self.cycles = int(cycles)
         self.seed = int(seed)
         self.block_s = float(block_s)
+        self.keep_edge_times = bool(keep_edge_times)
         self.geometry = cfg.engine.geometry()
         self._tdc = np.asarray(self.geometry.firing_tdc_deg, dtype=np.float64)
         n_cyl = self.geometry.n_cylinders
@@ -313,12 +317,16 @@ class SimTestBed(Source):
 
     def truth_edge_times_s(self, channel: str) -> np.ndarray:
         """Exact (unquantised) edge times, s after the trigger, of the last run of
-        :meth:`blocks` (``"rev"`` or ``"deg"``); for tests and evaluation only."""
+        :meth:`blocks` (``"rev"`` or ``"deg"``); for tests and evaluation only, kept only
+        with ``keep_edge_times=True`` (a recording's memory must not grow with its length)."""
+        if not self.keep_edge_times:
+            raise ValueError("truth_edge_times_s needs SimTestBed(..., keep_edge_times=True)")
         parts = self._edge_times.get(channel, [])
         return np.concatenate(parts) if parts else np.empty(0)
 
     def _counter_block(self, channel, first_edge, t_s):
-        self._edge_times.setdefault(channel, []).append(np.asarray(t_s, dtype=np.float64))
+        if self.keep_edge_times:
+            self._edge_times.setdefault(channel, []).append(np.asarray(t_s, dtype=np.float64))
         c = self.config.counters
         return CounterBlock(channel, CounterKind.EDGE_TIMESTAMP, c.timebase_hz, c.bits,
                             first_edge, sn.latch_ticks(t_s, self.start_ticks,
