@@ -32,9 +32,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# the fuzz tests of `make test` with 1000 mutated files per input kind (tests/test_fuzz.py)
+# the fuzz and kill tests of `make test`, longer: 1000 mutated files per input kind
+# (tests/test_fuzz.py, tests/test_recover_damage.py) and 20 kills per command (tests/test_kill.py)
 fuzz: $(STAMP)
 	CRANKPRESS_FUZZ_N=1000 $(BIN)/python -m pytest -q tests/test_fuzz.py tests/test_recover_damage.py -k fuzz
+	CRANKPRESS_KILL_N=20 $(BIN)/python -m pytest -q tests/test_kill.py
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

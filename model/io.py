@@ -346,6 +346,7 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
         shared["estimators"] = extra
     files[_with(stem, BASELINES_SUFFIX + ".json")] = json.dumps(shared, indent=1).encode()
     files[_with(stem, CURVES_SUFFIX + ".json")] = json.dumps(curves).encode()
+    files[main] = files.pop(main)  # moved into place last: a bundle without it does not load (a kill between)
     _write_files(files, sources, overwrite)
     return main
 

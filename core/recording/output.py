@@ -237,8 +237,11 @@ def atomic_output(path, *, inputs=(), overwrite: bool = False, keep_partial_as=N
 def atomic_outputs(paths, *, inputs=(), overwrite: bool = False, what: str = "an output"):
     """Several files that appear together (a model bundle): yields their temporary paths.
 
-    Each is checked against ``inputs`` and every other before any is written. If one
-    cannot be moved into place, those already moved are removed again (when they were new).
+    Each is checked against ``inputs`` and every other before any is written. They are
+    moved into place in the order given, so the file that makes the set usable (a model's
+    main JSON) goes last: a process killed between two renames leaves no set that looks
+    complete. If one cannot be moved into place, those already moved are removed again
+    (when they were new).
     """
     outs = [AtomicOutput(p, inputs=inputs, overwrite=overwrite, what=what) for p in paths]
     temps = []
