@@ -229,3 +229,24 @@ def test_keyboard_interrupt_in_a_recorder(tmp_path):
         n = 0
         record(SimTestBed(cycles=20), tmp_path / "imp.mcap", listeners=[interrupt], progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.incomplete.mcap"]
+
+
+def test_two_concurrent_record_overwrite_runs(tmp_path):
+    """Two `record --overwrite` runs to one file: each writes its own temporary file, so the
+    output is exactly one run's recording (its metadata with its own data), never a mix."""
+    out = tmp_path / "r.mcap"
+    refs = {}
+    for seed in (1, 2):
+        refs[seed] = tmp_path / f"ref{seed}.mcap"
+        assert main(["record", "--cycles", "12", "--seed", str(seed), "-q", "-o", str(refs[seed])]) == 0
+    out.write_bytes(b"an older file")
+    procs = [subprocess.Popen([sys.executable, "-m", "crankpress", "record", "--cycles", "12", "--seed", str(seed),
+                               "--overwrite", "-q", "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for seed in (1, 2)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    assert all(rc == 0 for rc, _ in results) or sorted(rc for rc, _ in results) == [0, 2], results
+    check = subprocess.run([RERUN, "mcap", "check", str(out)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+    seed = open_recording(out).metadata["seed"]
+    assert out.read_bytes() == refs[seed].read_bytes()  # one whole run, byte for byte
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap", "ref1.mcap", "ref2.mcap"]
