@@ -11,6 +11,7 @@ mean over the revolutions is the calibration table. Stored as plain JSON.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -266,3 +267,55 @@ def calibrate_recording(path) -> EncoderCalibration:
     topics = ["/raw/encoder/rev", "/raw/encoder/deg"]
     blocks = (b for _, _, b in rec.iter_messages(topics))
     return calibrate_from_blocks(blocks, source=str(Path(path).name))
+
+
+#: A table is refused when it makes the mark-to-mark crank acceleration this many times
+#: larger (RMS) than nominal spacing does: a right table removes the marks' errors and
+#: makes it smaller; one of another encoder roughly doubles it (two patterns add up).
+MAX_PLAUSIBLE_ACCELERATION_RATIO = 2.0
+
+
+def acceleration_ratio(cal: EncoderCalibration, blocks, *, max_revolutions: int = 40) -> tuple[float, int]:
+    """How much ``cal`` changes the mark-to-mark crank acceleration of a recording.
+
+    Over the first valid revolutions of ``blocks`` (counter blocks), the speed of each mark
+    interval is ``dtheta_k / dt_k`` with nominal and with calibrated mark spacing; the
+    acceleration is its first difference over time. Returns ``(rms calibrated / rms
+    nominal, revolutions used)``; (nan, 0) when no valid revolution was found.
+    """
+    ppr = cal.ppr
+    e_state, r_state = EdgeState(), RevolutionState(ppr=ppr)
+    ticks, timebase = [], None
+    for block in blocks:
+        e_state, edges = edges_step(e_state, block)
+        timebase = edges.timebase_hz
+        r_state, revs = revolutions_step(r_state, edges)
+        if len(revs):
+            ticks.extend(revs.mark_ticks[i] for i in range(len(revs)) if revs.valid[i])
+        if len(ticks) >= max_revolutions:
+            break
+    if not ticks:
+        return math.nan, 0
+    t_s = np.stack(ticks[:max_revolutions]).astype(np.float64) / timebase  # (revs, ppr)
+    nominal = np.full(ppr, 360.0 / ppr)
+    calibrated = np.diff(np.asarray(cal.mark_deg, dtype=np.float64), append=360.0 + cal.mark_deg[0])
+    dt = np.diff(t_s, axis=1)  # mark k -> k + 1 within a revolution (ppr - 1 intervals)
+    rms = []
+    for width in (nominal[:-1], calibrated[:-1]):
+        w = width[None, :] / dt
+        a = np.diff(w, axis=1) / (0.5 * (dt[:, 1:] + dt[:, :-1]))
+        rms.append(float(np.sqrt(np.mean(a * a))))
+    return rms[1] / rms[0] if rms[0] > 0 else math.nan, len(ticks[:max_revolutions])
+
+
+def check_against_recording(cal: EncoderCalibration, blocks, origin: str) -> float:
+    """Refuse a table that makes a recording's crank acceleration much rougher than nominal
+    spacing (:data:`MAX_PLAUSIBLE_ACCELERATION_RATIO`); returns the ratio (nan: not checked)."""
+    ratio, n = acceleration_ratio(cal, blocks)
+    if n and ratio > MAX_PLAUSIBLE_ACCELERATION_RATIO:
+        raise CalibrationError(
+            f"{origin}: with this table the mark-to-mark crank acceleration of the first {n} revolutions is "
+            f"{ratio:.1f}x larger (RMS) than with nominal spacing; a right table makes it smaller. Is it the table "
+            "of another encoder, or of this encoder before it was remounted? Calibrate again from a coast-down "
+            "of this encoder (crankpress calibrate), or process without --encoder")
+    return ratio
