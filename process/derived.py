@@ -17,8 +17,12 @@ from .. import __version__
 from ..recording.recorder import Recorder
 from .pipeline import PipelineConfig
 
-#: The frame of the tooth path's angles (a tooth wheel alone cannot tell the firing TDC).
+#: The frame of the tooth path's angles when the reference tooth's angle from TDC is unknown.
 WHEEL_FRAME = "wheel (0 = first tooth after the gap)"
+#: The frame of every angle once the firing TDC is known.
+CONVENTION_FRAME = "convention (0 = firing TDC of cylinder 1)"
+#: The tooth path's frame with a known TDC offset but no pressure to tell the firing TDC.
+TDC_FRAME = "TDC of cylinder 1, firing or gas-exchange (no pressure to tell)"
 #: Source metadata sections a derived recording keeps, by :attr:`PipelineConfig.kind`.
 KEPT_METADATA = {"encoder": ("source", "engine", "sensors", "test_point", "simulator", "seed"),
                  "teeth": ("source", "engine", "sensors", "test_point")}
@@ -34,6 +38,15 @@ def sha256_of(path, chunk: int = 1 << 20) -> str:
         while data := f.read(chunk):
             h.update(data)
     return h.hexdigest()
+
+
+def frame_of(config: PipelineConfig) -> str:
+    """The frame of a derived recording's angles (provenance ``frame``)."""
+    if config.kind == "encoder":
+        return CONVENTION_FRAME
+    if config.tdc_offset_deg is None:
+        return WHEEL_FRAME
+    return CONVENTION_FRAME if config.with_pressure else TDC_FRAME
 
 
 def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_name: str,
@@ -65,8 +78,10 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
     else:
         prov["source_sha256"] = source_sha256
     prov[_CALIBRATION_KEY[kind]] = cal.source if cal is not None else _NO_CALIBRATION[kind]
+    if kind == "teeth":
+        prov.update(frame=frame_of(config), tdc_offset_deg=config.tdc_offset_deg)
     if source_sha256 is not None:
-        prov.update({"step_deg": config.step_deg} if kind == "encoder" else {"frame": WHEEL_FRAME})
+        prov["step_deg"] = config.step_deg
         prov["crankpress"] = __version__
     metadata["provenance"] = prov
     attachments = [(_ATTACHMENT[kind], "application/json", cal.to_json().encode())] if cal is not None else []

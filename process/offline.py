@@ -10,7 +10,7 @@ reads the raw topics coalesced into runs of :data:`COALESCE_S` seconds, runs the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,8 @@ from .coalesce import coalesce
 from .derived import write_derived
 from .pipeline import PipelineConfig, recording_kind, run
 
-RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"]
+ADC_TOPIC = "/raw/adc"
+RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", ADC_TOPIC]
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 
@@ -58,7 +59,16 @@ def _raw_topics(src: Path, topics: list, kind: str) -> list:
     teeth = [t for t in topics if t.startswith("/raw/teeth/")]
     if len(teeth) > 1:
         raise ValueError(f"{src}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
-    return teeth
+    return teeth + [ADC_TOPIC] if ADC_TOPIC in topics else teeth
+
+
+def tooth_config(config: PipelineConfig, metadata: dict, topics: list) -> PipelineConfig:
+    """The tooth path's settings from a recording: pressure when it has ADC data, the
+    reference tooth's angle from the ``engine`` metadata's ``tdc_offset_deg`` (None when
+    absent: the wheel frame)."""
+    offset = metadata.get("engine", {}).get("tdc_offset_deg")
+    return replace(config, with_pressure=ADC_TOPIC in topics,
+                   tdc_offset_deg=None if offset is None else float(offset))
 
 
 def _with_progress(blocks, bar):
@@ -79,9 +89,12 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
     pressure, cycles, metrics in the convention frame); one with only a tooth wheel
-    (``/raw/teeth/...``, e.g. an imported CAN log) through the tooth path (kinematics at
-    tooth resolution in the wheel frame). The derived file's metadata and provenance are
-    those of :func:`~crankpress.process.derived.derived_metadata`.
+    (``/raw/teeth/...``: an imported pickup signal, a CAN log) through the tooth path:
+    kinematics at tooth resolution and, with ADC data (``/raw/adc``), pressure, cycles
+    and metrics; its frame is the convention frame when the ``engine`` metadata gives
+    ``tdc_offset_deg`` (the first tooth after the gap lies that many deg after the firing
+    TDC of cylinder 1), else the wheel frame (:func:`tooth_config`). The derived file's
+    metadata and provenance are those of :func:`~crankpress.process.derived.derived_metadata`.
 
     Parameters
     ----------
@@ -108,6 +121,8 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         raise ValueError(f"{src}: {e}") from None
     raw = _raw_topics(src, topics, kind)
     config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg)
+    if kind == "teeth":
+        config = tooth_config(config, rec.metadata, topics)
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)

@@ -8,19 +8,28 @@ topics by :func:`recording_kind`):
 CounterBlock ─► edges ─► revolutions ─┬─► kinematics ─────────────► Kinematics
 AnalogBlock ──────────────────────────┴─► pressure ─► cycles ─┬──► CylinderPressure, MergedPressure
                                                               └──► CycleMetrics (+ Marker for skips)
-"teeth" (production tooth wheel, e.g. an imported CAN log):
-ToothBlock ─► teeth ─► kinematics ─► Kinematics (wheel frame, tooth resolution)
+"teeth" (production tooth wheel: an imported pickup signal, a CAN log):
+ToothBlock ─► teeth ─► tooth map ─────┬─► kinematics ─────────────► Kinematics (tooth resolution)
+AnalogBlock ──────────────────────────┴─► pressure ─► cycles ─┬──► CylinderPressure, MergedPressure
+                                                              └──► CycleMetrics (+ Marker for skips)
 ```
+
+On the tooth path the teeth are the nodes of the crank angle <-> time map (one per
+present tooth, none in the gap; :mod:`.tooth_map` puts them at their angle from the
+firing TDC, ``PipelineConfig.tdc_offset_deg``, and on the ADC's time base), and the
+stages after it are the encoder path's.
 
 :func:`pipeline_step` is itself a pure ``(state, block) -> (state, outputs)`` stage made
 of the stages above (:func:`pipeline_init` / :func:`pipeline_flush` start and end it).
 There is one driver, :func:`run`, a generator over any iterable of blocks (a file being
 read), and its push form :class:`LivePipeline`, a recorder listener beside a recording
-being made; both yield the derived blocks as soon as they are complete. On the encoder
-path kinematics is held back until the firing TDC is known, so that every derived block
-is in the convention frame (0 deg = firing TDC of cylinder 1); a tooth wheel alone cannot
-tell the firing TDC, so that path stays in the wheel frame (0 = the first tooth after the
-gap of the first synchronised revolution).
+being made; both yield the derived blocks as soon as they are complete. With pressure,
+kinematics is held back until the firing TDC is known, so that every derived block is in
+the convention frame (0 deg = firing TDC of cylinder 1). A tooth wheel alone cannot tell
+the firing TDC: without pressure (or without ``tdc_offset_deg``) the tooth path's angles
+count from a TDC of cylinder 1 (or from the reference tooth, the *wheel frame*: 0 = the
+first tooth after the gap of the first synchronised revolution), and the derived
+recording's provenance says which (:func:`~crankpress.process.derived.frame_of`).
 """
 
 from __future__ import annotations
@@ -39,8 +48,9 @@ from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
 from .revolutions import RevolutionState, revolutions_step
 from .state import evolve
-from .teeth import TeethState, teeth_init, teeth_step, tooth_kinematics_init
+from .teeth import TeethState, teeth_init, teeth_step
 from .tooth_calibration import ToothCalibration
+from .tooth_map import frame_shift_deg, kinematics_step_deg, on_adc_time_base, origin_ticks, tooth_mark_table
 
 #: Values of :attr:`PipelineConfig.kind`.
 KINDS = ("encoder", "teeth")
@@ -74,13 +84,20 @@ class PipelineConfig:
     ----------
     kind : {"encoder", "teeth"}
         ``"encoder"``: counter + ADC blocks -> kinematics, pressure, cycles, metrics;
-        ``"teeth"``: tooth blocks -> kinematics only, on the nominal tooth pitch grid
-        (``step_deg``, ``pressure``, ``cycles``, ``metrics`` and ``with_pressure`` do not
-        apply). Blocks of the other kind are ignored.
+        ``"teeth"``: tooth + ADC blocks -> kinematics on the tooth pitch grid (6 deg on a
+        60-2 wheel), pressure, cycles, metrics. Blocks of the other kind are ignored.
     calibration : EncoderCalibration or ToothCalibration, optional
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
-        Crank-angle grid step of the encoder path, deg.
+        Crank-angle grid step of the pressure grid (and of the encoder path's kinematics), deg.
+    with_pressure : bool
+        Process the analogue blocks (cylinder pressure). On the tooth path the kinematics
+        then waits for the firing TDC; without it the kinematics stays in the frame of
+        ``tdc_offset_deg`` (0 = a TDC of cylinder 1, or the reference tooth).
+    tdc_offset_deg : float or None
+        The reference (the 1 ppr index, or the wheel's first tooth after the gap) lies this
+        many crank deg after the firing TDC of cylinder 1 (the engine description's
+        ``tdc_offset_deg``). None = not known: the tooth path stays in the wheel frame.
     """
 
     kind: str = "encoder"
@@ -91,6 +108,7 @@ class PipelineConfig:
     cycles: CyclesConfig | None = None
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
+    tdc_offset_deg: float | None = 0.0
 
     @classmethod
     def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
@@ -104,6 +122,7 @@ class PipelineConfig:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        frame_shift_deg(self.tdc_offset_deg)  # a finite angle or None
 
 
 @dataclass(frozen=True)
@@ -117,21 +136,27 @@ class PipelineState:
     held: tuple = ()  # CrankGrid pieces waiting for the firing TDC
     reported_excluded: int = 0
     teeth: TeethState | None = None
+    tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
+
+
+def _pressure_stages(cfg: PipelineConfig, calibration, timebase_hz: float):
+    pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
+    cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=tuple(cfg.geometry.firing_tdc_deg))
+    return pressure_init(calibration, pcfg, timebase_hz), cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
 
 
 def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e6) -> PipelineState:
     """Fresh state of the whole chain."""
     cfg = config or PipelineConfig()
+    pressure = cycles = None
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
-        return PipelineState(cfg, EdgeState(), RevolutionState(), None, None, None)
+        if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
+            pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles)
     ppr = cfg.calibration.ppr if cfg.calibration is not None else 360
     kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
-    pressure = cycles = None
     if cfg.with_pressure:
-        pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
-        cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=tuple(cfg.geometry.firing_tdc_deg))
-        pressure = pressure_init(cfg.calibration, pcfg, timebase_hz)
-        cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
+        pressure, cycles = _pressure_stages(cfg, cfg.calibration, timebase_hz)
     return PipelineState(cfg, EdgeState(), RevolutionState(ppr=ppr), kin, pressure, cycles)
 
 
@@ -177,8 +202,15 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     out: list = []
     changes = {}
     if state.config.kind == "teeth":
-        return _tooth_step(state, block) if isinstance(block, B.ToothBlock) else (state, out)
-    if isinstance(block, B.CounterBlock):
+        if isinstance(block, B.ToothBlock):
+            state, item, grids = _tooth_step(state, block, out)
+            if not len(item):
+                return state, out
+        elif isinstance(block, (B.AnalogBlock, AnalogRun)):
+            grids, item = [], block
+        else:
+            return state, out
+    elif isinstance(block, B.CounterBlock):
         edges_state, edges = edges_step(state.edges, block)
         revs_state, revs = revolutions_step(state.revs, edges)
         if not len(revs):
@@ -213,19 +245,27 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     return state, out
 
 
-def _tooth_step(state: PipelineState, block: B.ToothBlock) -> tuple[PipelineState, list]:
-    """:func:`pipeline_step` of the tooth path: teeth -> kinematics, in the wheel frame."""
-    teeth_state, kin = state.teeth, state.kin
+def _tooth_step(state: PipelineState, block: B.ToothBlock, out: list):
+    """The teeth stage and kinematics of the tooth path: (state, revolutions on the ADC
+    time base, new kinematics grids); the excluded revolutions' markers go to ``out``."""
+    cfg = state.config
+    teeth_state, kin, origin = state.teeth, state.kin, state.tooth_origin
     if teeth_state is None:
         teeth_state = teeth_init(block.teeth, block.missing)
-        kin = tooth_kinematics_init(state.config.calibration, teeth=block.teeth, missing=block.missing,
-                                    timer_hz=block.timer_hz)
+        table = tooth_mark_table(cfg.calibration, block.teeth, block.missing, cfg.tdc_offset_deg)
+        kin = kinematics_init(table, ppr=table.ppr, step_deg=kinematics_step_deg(block.teeth),
+                              timebase_hz=block.timer_hz)
+        if state.pressure is not None:
+            state = evolve(state, pressure=evolve(state.pressure, mark_deg=table.mark_deg,
+                                                  timebase_hz=float(block.timer_hz)))
+    if origin is None and len(block):
+        origin = origin_ticks(block.time_s, block.timer_hz)
     teeth_state, revs = teeth_step(teeth_state, block)
-    out = [B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
-                    f"/raw/teeth/{block.channel}", {"revolution": str(r)}) for r, reason in revs.reasons]
+    out.extend(B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
+                        f"/raw/teeth/{block.channel}", {"revolution": str(r)}) for r, reason in revs.reasons)
+    revs = on_adc_time_base(revs, origin or 0)
     kin, grids = kinematics_step(kin, revs)
-    out.extend(_kinematics_block(g, 0.0) for g in grids)
-    return evolve(state, teeth=teeth_state, kin=kin), out
+    return evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin), revs, grids
 
 
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
@@ -240,9 +280,10 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=c_state)
         _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
-        out.append(B.Marker(0.0, "no_firing_tdc",
-                            "the firing TDC was never decided; kinematics left in the trigger frame",
-                            "/derived/kinematics"))
+        if state.config.kind == "encoder" or state.pressure.col:  # (no samples at all: a wheel alone)
+            out.append(B.Marker(0.0, "no_firing_tdc",
+                                "the firing TDC was never decided; kinematics left in the trigger frame",
+                                "/derived/kinematics"))
         state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out

@@ -52,6 +52,12 @@ __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kine
 
 #: An interval longer than this factor times the previous one is the gap (3x nominal).
 GAP_RATIO = 2.0
+
+
+def gap_ratio(missing: int) -> float:
+    """The gap threshold of a wheel with ``missing`` teeth: halfway between a tooth pitch
+    and the gap's ``missing + 1`` pitches (:data:`GAP_RATIO` on a 60-2 wheel, 1.5 on a 36-1)."""
+    return 1.0 + 0.5 * missing
 #: An interval ratio further than this factor from its expected value is a glitch.
 GLITCH_RATIO = 1.5
 
@@ -329,7 +335,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     xr = np.empty(cap)
     marks = np.full((cap, n_rev), -1, np.int64)
     m = _sync_teeth(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), state.missing,
-                    GAP_RATIO, GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
+                    gap_ratio(state.missing), GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
                     n_have, marks)
     reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev))
                     for i in range(m) if code[i] != OK)

@@ -47,12 +47,17 @@ def test_derived_metadata_of_the_three_writers():
     assert meta["provenance"] == {"source_recording": "run.mcap", "source_sha256": "ab" * 32,
                                   "encoder_calibration": enc.source, "step_deg": 0.5, "crankpress": __version__}
     assert [a[0] for a in att] == ["encoder.json"] and json.loads(att[0][2])["mark_deg"][1] == 1.0
-    meta, att = derived_metadata(PipelineConfig(kind="teeth"), source_metadata=src, source_name="v.mcap",
-                                 source_sha256="cd" * 32)
+    meta, att = derived_metadata(PipelineConfig(kind="teeth", tdc_offset_deg=None), source_metadata=src,
+                                 source_name="v.mcap", source_sha256="cd" * 32)
     assert list(meta) == ["source", "engine", "sensors", "test_point", "provenance"] and att == []
     assert meta["provenance"] == {"source_recording": "v.mcap", "source_sha256": "cd" * 32,
                                   "tooth_calibration": "none (nominal pitch)",
-                                  "frame": "wheel (0 = first tooth after the gap)", "crankpress": __version__}
+                                  "frame": "wheel (0 = first tooth after the gap)", "tdc_offset_deg": None,
+                                  "step_deg": 1.0, "crankpress": __version__}
+    for with_pressure, frame in ((True, "convention"), (False, "TDC of cylinder 1")):
+        meta, _ = derived_metadata(PipelineConfig(kind="teeth", tdc_offset_deg=78.5, with_pressure=with_pressure),
+                                   source_metadata=src, source_name="v.mcap")
+        assert meta["provenance"]["frame"].startswith(frame) and meta["provenance"]["tdc_offset_deg"] == 78.5
     _, att = derived_metadata(PipelineConfig(kind="teeth", calibration=ToothCalibration.nominal(60, 2)),
                               source_metadata=src, source_name="v.mcap", source_sha256="cd" * 32)
     assert [a[0] for a in att] == ["teeth.json"]
