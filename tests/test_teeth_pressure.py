@@ -165,11 +165,11 @@ def test_tooth_map_is_accurate_across_the_gap_at_steady_speed_and_in_a_ramp(teet
     a few thousandths of a degree; linear interpolation would be 30x worse."""
     wheel = ToothWheelConfig(teeth, missing, 0.0)
     _, blocks, _ = simulated("60-2")
-    err, gap = map_error_deg(wheel, lambda a: truth_time_at(blocks, a + 78.0), (400.0, 720.0 * 12))
+    err, gap = map_error_deg(wheel, lambda a: truth_time_at(blocks, a + 78.0), (400.0, 720.0 * 12), 0.25)
     assert np.abs(err).max() < steady_max and np.abs(gap).max() < steady_max
-    assert np.abs(gap).max() > np.abs(err[: err.size // 2]).mean()  # the gap is where it is largest
+    assert np.abs(gap).max() > 3 * np.abs(err).mean()  # the gap's stencil is the worst
     ramp = ramp_time_at(1000 * RPM, 2000 * RPM, FLUCTUATION)  # 1000 -> 3000 rpm in 2 s
-    err, gap = map_error_deg(wheel, ramp, (0.0, 360.0 * 65))
+    err, gap = map_error_deg(wheel, ramp, (0.0, 360.0 * 65), 0.25)
     assert np.abs(err).max() < ramp_max and np.abs(gap).max() < ramp_max
 
 
@@ -223,7 +223,13 @@ def test_tooth_path_kinematics_and_pressure_share_the_convention_frame():
         true = np.interp(k.t_s, tt, th)
         assert np.abs((theta - true + 360.0) % 720.0 - 360.0).max() < 0.02
     cp = of_type(out, B.CylinderPressure)
-    assert cp and all(c.pressure_bar.shape == (721, 3) for c in cp)
+    assert len(cp) >= 10
+    tp = [b for b in blocks if isinstance(b, B.TruthPressure)]
+    p_true = np.concatenate([b.pressure_bar for b in tp]).astype(np.float64)
+    for c in cp:  # the pegged pressures are the true ones at the true angles (noise + 1 deg FIR)
+        shift = 720.0 * round((np.interp(c.time_s, tt, th) - c.theta0_deg) / 720.0)
+        idx = np.round(c.theta0_deg + shift + c.step_deg * np.arange(len(c.pressure_bar)) - tp[0].theta0_deg)
+        assert np.abs(c.pressure_bar - p_true[idx.astype(int)]).max() < 0.1
 
 
 def test_tooth_path_agrees_with_the_encoder_path_on_the_same_run():
@@ -253,7 +259,7 @@ def _same(a, b):
 
 def test_chunk_size_invariance_and_live_pipeline():
     """Coalesced 4 s runs, the raw 0.1 s blocks pulled (`run`) and pushed (`LivePipeline`):
-    the same derived blocks, bit for bit."""
+    the same derived blocks, bit for bit (cylinder cycles may come in another order)."""
     bed, _, raw = simulated("36-1")
     cfg = tooth_config(bed, RUNS["36-1"][0])
     ref = processed("36-1")
@@ -265,7 +271,7 @@ def test_chunk_size_invariance_and_live_pipeline():
     live.finish()
     for got in (pulled, pushed):
         for cls in (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics):
-            a, b = of_type(got, cls), of_type(ref, cls)
+            a, b = (sorted(of_type(x, cls), key=lambda d: (d.time_s, getattr(d, "cylinder", 0))) for x in (got, ref))
             assert len(a) == len(b) > 0
             for x, y in zip(a, b):
                 _same(x, y)
