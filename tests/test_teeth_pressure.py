@@ -243,7 +243,8 @@ def test_tooth_path_agrees_with_the_encoder_path_on_the_same_run():
         for m in of_type(enc_out, B.CycleMetrics)])
     assert len(pairs) >= 3 * 11
     e = errors(pairs)
-    assert np.abs(e[:, 0]).max() < 0.002 and np.abs(e[:, 1]).max() < 0.2 and np.abs(e[:, 2]).max() < 0.005
+    # measured: 0.016 %, 0.046 deg, 0.058 %
+    assert np.abs(e[:, 0]).max() < 0.001 and np.abs(e[:, 1]).max() < 0.15 and np.abs(e[:, 2]).max() < 0.003
     assert np.abs(e[:, 3]).max() < 1e-9
 
 
@@ -271,7 +272,7 @@ def test_chunk_size_invariance_and_live_pipeline():
     live.finish()
     for got in (pulled, pushed):
         for cls in (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics):
-            a, b = (sorted(of_type(x, cls), key=lambda d: (d.time_s, getattr(d, "cylinder", 0))) for x in (got, ref))
+            a, b = (sorted(of_type(x, cls), key=_order) for x in (got, ref))
             assert len(a) == len(b) > 0
             for x, y in zip(a, b):
                 _same(x, y)
@@ -294,6 +295,41 @@ def test_unknown_tdc_offset_stays_in_the_wheel_frame_and_costs_the_angle():
     theta = (k.first_index + np.arange(len(k))) * k.step_deg
     true = np.interp(k.t_s, tt, th)
     assert np.abs((true - theta - 78.0 + 180.0) % 360.0 - 180.0).max() < 0.02
+
+
+def _order(d):
+    return d.time_s, getattr(d, "cylinder", 0)
+
+
+def test_process_cli_writes_cycles_of_a_tooth_recording(tmp_path):
+    """`crankpress process` on a raw recording of teeth + ADC: the derived topics of the
+    chain, in the convention frame given the engine metadata's ``tdc_offset_deg``."""
+    from crankpress.cli import main
+    from crankpress.recording.reader import open_recording
+    from crankpress.recording.recorder import Recorder
+
+    bed, _, raw = simulated("60-2")
+    meta = {k: v for k, v in bed.metadata().items() if k in ("engine", "sensors", "test_point")}
+    meta["engine"] = {**meta["engine"], "tdc_offset_deg": RUNS["60-2"][0].first_tooth_deg}
+    src = tmp_path / "wheel.mcap"
+    with Recorder(src, meta) as rec:
+        for b in raw:
+            rec.write(b)
+    assert main(["process", str(src), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
+    out = open_recording(tmp_path / "p.mcap")
+    assert out.metadata["provenance"]["frame"].startswith("convention")
+    assert out.metadata["provenance"]["tdc_offset_deg"] == 78.0
+    ref = processed("60-2")
+    for topic, cls in (("/derived/pressure", B.CylinderPressure), ("/derived/merged", B.MergedPressure),
+                       ("/derived/cycles", B.CycleMetrics)):
+        got = [d for d in out.blocks(topic) if isinstance(d, cls)]
+        want = of_type(ref, cls)
+        assert len(got) == len(want) > 0, topic
+        for x, y in zip(sorted(got, key=_order), sorted(want, key=_order)):
+            if cls is B.CycleMetrics:
+                assert (x.pmax_bar, x.theta_pmax_deg, x.imep_net_bar) == (y.pmax_bar, y.theta_pmax_deg, y.imep_net_bar)
+            else:
+                assert x.theta0_deg == y.theta0_deg and np.array_equal(x.pressure_bar, y.pressure_bar)
 
 
 def report():

@@ -317,7 +317,9 @@ class ToothBlock:
     missing : int
         Missing teeth forming the gap (2 for a 60-2 wheel).
     time_s : float
-        Time of the first tooth, s since the recording's first tooth.
+        Time of the first tooth, s: on the ADC's time axis (sample 0 at 0 s) when the teeth
+        were sampled beside an ADC (an imported pickup signal; the tooth path places the
+        pressure by it), else since the recording's first tooth (a CAN log).
     """
 
     channel: str
