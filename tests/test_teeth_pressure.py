@@ -295,6 +295,11 @@ def test_unknown_tdc_offset_stays_in_the_wheel_frame_and_costs_the_angle():
     theta = (k.first_index + np.arange(len(k))) * k.step_deg
     true = np.interp(k.t_s, tt, th)
     assert np.abs((true - theta - 78.0 + 180.0) % 360.0 - 180.0).max() < 0.02
+    # tooth 0 taken as TDC: Pmax comes 78 deg early (the truth's is ~15 deg after TDC), IMEP is nonsense
+    truth_angle = np.mean([t.theta_pmax_deg for t in truth_cycles(blocks)])
+    metrics = of_type(out, B.CycleMetrics)
+    assert metrics and all(abs(m.theta_pmax_deg - (truth_angle - 78.0)) < 5.0 for m in metrics)
+    assert all(m.imep_net_bar < 0 for m in metrics)
 
 
 def _order(d):
@@ -330,6 +335,56 @@ def test_process_cli_writes_cycles_of_a_tooth_recording(tmp_path):
                 assert (x.pmax_bar, x.theta_pmax_deg, x.imep_net_bar) == (y.pmax_bar, y.theta_pmax_deg, y.imep_net_bar)
             else:
                 assert x.theta0_deg == y.theta0_deg and np.array_equal(x.pressure_bar, y.pressure_bar)
+
+
+def pickup_signal(blocks, wheel, sample_rate_hz, noise, seed=0):
+    """A sampled tooth-wheel pickup: ``sin`` of the tooth phase (rising through 0 at every
+    tooth), held low across the gap, plus white noise; at the ADC's sample times."""
+    tk = [b for b in blocks if isinstance(b, B.TruthKinematics)]
+    th = np.concatenate([b.theta0_deg + b.step_deg * np.arange(len(b)) for b in tk])
+    tt = np.concatenate([b.t_s for b in tk])
+    om = np.degrees(np.concatenate([b.omega_rad_s for b in tk]))
+    n = sum(len(b) for b in blocks if isinstance(b, B.AnalogBlock))
+    t = np.arange(n) / sample_rate_hz
+    j = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, tt.size - 2)
+    h = tt[j + 1] - tt[j]
+    u = (t - tt[j]) / h  # cubic Hermite of theta(t), d theta / dt = omega
+    theta = ((2 * u**3 - 3 * u**2 + 1) * th[j] + (u**3 - 2 * u**2 + u) * h * om[j]
+             + (-2 * u**3 + 3 * u**2) * th[j + 1] + (u**3 - u**2) * h * om[j + 1])
+    phase = (theta - wheel.first_tooth_deg) * wheel.teeth / 360.0
+    v = np.sin(2 * np.pi * phase)
+    psi = np.mod(phase, wheel.teeth)
+    v[(psi >= wheel.teeth - wheel.missing - 0.25) & (psi < wheel.teeth - 0.25)] = -1.0
+    return v + noise * np.random.default_rng(seed).standard_normal(n)
+
+
+def test_imported_pickup_and_pressure_process_into_cycles():
+    """A sampled 60-2 pickup beside the pressure channels, through the importer's block
+    builder (edges from the samples, ToothBlocks on the ADC's time axis): cycles match the truth."""
+    from crankpress.acquire.import_map import ImportMap, build_blocks
+
+    bed, blocks, _ = simulated("60-2")
+    wheel = RUNS["60-2"][0]
+    adc = [b for b in blocks if isinstance(b, B.AnalogBlock)]
+    fs = adc[0].sample_rate_hz
+    codes = np.concatenate([b.codes for b in adc])
+    columns = {ch.name: codes[:, i] for i, ch in enumerate(adc[0].channels)}
+    columns["pickup"] = pickup_signal(blocks, wheel, fs, noise=0.01)
+    analog = {ch.name: {"channel": ch.name, "unit": ch.unit, "volts_per_code": ch.volts_per_code,
+                        "volts_offset": ch.volts_offset, "unit_per_volt": ch.unit_per_volt,
+                        "unit_offset": ch.unit_offset} for ch in adc[0].channels}
+    mapping = ImportMap(analog={"sample_rate_hz": fs}, analog_channels=analog,
+                        sampled={"crank": {"channel": "pickup", "low": -0.5, "high": 0.5, "teeth": 60, "missing": 2,
+                                           "sample_rate_hz": fs}})
+    raw = build_blocks(mapping, lambda where, t: (columns[t["channel"]], {}, fs))
+    assert {type(b) for b in raw} == {B.ToothBlock, B.AnalogBlock}
+    out = list(run(coalesce(raw, 4.0), tooth_config(bed, wheel)))
+    assert not [m for m in of_type(out, B.Marker) if m.kind == "excluded_revolution"]
+    pairs = matched(of_type(out, B.CycleMetrics), truth_cycles(blocks))
+    assert len(pairs) == len(of_type(out, B.CycleMetrics)) >= 3 * 11
+    e = errors(pairs)
+    assert np.abs(e[:, 3]).max() < 1e-9
+    assert np.abs(e[:, 0]).max() < 0.005 and np.abs(e[:, 1]).max() < 0.3 and np.abs(e[:, 2]).max() < 0.01
 
 
 def report():
