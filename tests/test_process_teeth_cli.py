@@ -16,7 +16,9 @@ def test_can_log_processes_to_tooth_kinematics(tmp_path, capsys):
     writer.stop()
     assert main(["import", str(log), "-o", str(tmp_path / "v.mcap"), "-q"]) == 0
     assert main(["process", str(tmp_path / "v.mcap"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
-    assert "nominal pitch" not in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "nominal pitch" not in captured.err
+    assert "no tdc_offset_deg" in captured.out and "wheel frame" in captured.out
     rec = open_recording(tmp_path / "p.mcap")
     kin = rec.blocks("/derived/kinematics")
     assert kin and all(k.step_deg == 6.0 for k in kin)

@@ -306,7 +306,7 @@ def _order(d):
     return d.time_s, getattr(d, "cylinder", 0)
 
 
-def test_process_cli_writes_cycles_of_a_tooth_recording(tmp_path):
+def test_process_cli_writes_cycles_of_a_tooth_recording(tmp_path, capsys):
     """`crankpress process` on a raw recording of teeth + ADC: the derived topics of the
     chain, in the convention frame given the engine metadata's ``tdc_offset_deg``."""
     from crankpress.cli import main
@@ -321,6 +321,7 @@ def test_process_cli_writes_cycles_of_a_tooth_recording(tmp_path):
         for b in raw:
             rec.write(b)
     assert main(["process", str(src), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
+    assert "tdc_offset_deg" not in capsys.readouterr().out  # no wheel-frame warning
     out = open_recording(tmp_path / "p.mcap")
     assert out.metadata["provenance"]["frame"].startswith("convention")
     assert out.metadata["provenance"]["tdc_offset_deg"] == 78.0

@@ -126,6 +126,9 @@ def run_process(args) -> int:
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
+        if rec.metadata.get("engine", {}).get("tdc_offset_deg") is None:
+            print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
+                  "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
         from ..process.calibration import EncoderCalibration, encoder_ppr
 
