@@ -248,6 +248,33 @@ def test_tooth_path_agrees_with_the_encoder_path_on_the_same_run():
     assert np.abs(e[:, 3]).max() < 1e-9
 
 
+def test_tooth_calibration_removes_wheel_errors_from_the_pressure_angles():
+    """A wheel with 0.2 deg RMS tooth errors (run-out + scatter): nominal tooth angles move
+    the angle of Pmax by up to ~0.17 deg; the wheel's tooth angles take it back to the
+    perfect wheel's error. (With a calibration the frame's 0 is the mean tooth position, so
+    the offset is the true one plus the pattern's mean.)"""
+    from test_process_teeth import tooth_times, wheel_pattern_deg
+
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    bed, blocks, _ = simulated("60-2")
+    wheel = RUNS["60-2"][0]
+    pattern = wheel_pattern_deg(rms_deg=0.2)
+    t, pos = tooth_times(blocks, pattern, wheel)
+    keep = t >= 0.0
+    raw = sorted(tooth_blocks(t[keep], pos[keep], wheel) + [b for b in blocks if isinstance(b, B.AnalogBlock)],
+                 key=lambda b: b.time_s)
+    cal = ToothCalibration(np.arange(58) * 6.0 + pattern - pattern.mean(), 60, 2, "coast_down", source="the pattern")
+    nominal = tooth_config(bed, wheel)
+    learned = PipelineConfig.from_metadata(bed.metadata(), kind="teeth", calibration=cal,
+                                           tdc_offset_deg=wheel.first_tooth_deg + pattern.mean())
+    e_nom, e_cal = (errors(matched(of_type(run(coalesce(raw, 4.0), c), B.CycleMetrics), truth_cycles(blocks)))
+                    for c in (nominal, learned))
+    assert len(e_nom) == len(e_cal) >= 3 * 11
+    assert np.abs(e_nom[:, 1]).max() > 0.1 and np.abs(e_nom[:, 2]).max() > 0.004  # measured 0.17 deg, 0.67 %
+    assert np.abs(e_cal[:, 1]).max() < 0.06 and np.abs(e_cal[:, 2]).max() < 0.003  # measured 0.042 deg, 0.14 %
+
+
 def _same(a, b):
     assert type(a) is type(b)
     for f in a.__dataclass_fields__:
