@@ -4,10 +4,14 @@ A mapping names, for each crankpress role, where the data sits in the foreign fi
 how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
 ``group``/``channel``; full reference in docs/importing.md)::
 
+    [counters]
+    trigger_ticks = 123456         # counter value at the start trigger (t = 0 of the ADC);
+                                   # default: channel property, else the first 1 ppr edge
     [counters.rev]                 # 1 ppr train; counters.deg = the 360 ppr train
     group = "Encoder"
     channel = "rev ticks"
-    kind = "edge_timestamp"        # or "period"
+    kind = "edge_timestamp"        # or "period" (then first_edge_ticks = ticks from the
+                                   # trigger to the edge that opens the first period)
     timebase_hz = 80e6             # default: channel property "timebase_hz"
 
     [analog]
@@ -50,13 +54,14 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "ANALOG_ROLES"]
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
+           "ANALOG_ROLES"]
 
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
-_COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits"}
+_COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks"}
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
                                "sample_rate_hz", "timer_hz"}
@@ -72,6 +77,7 @@ class ImportMap:
     sampled: dict = field(default_factory=dict)
     csv: dict = field(default_factory=dict)
     text: str = ""
+    counter_trigger_ticks: int | None = None  # [counters] trigger_ticks
 
     def entries(self):
         """``(where-in-mapping, table)`` of every mapped source channel."""
@@ -132,8 +138,14 @@ def load_map(path) -> ImportMap:
                           "known: counters, analog, sampled, csv")
     m = ImportMap(text=text, csv=data.get("csv", {}))
     for role, t in data.get("counters", {}).items():
+        if role == "trigger_ticks":
+            if not isinstance(t, int) or isinstance(t, bool) or t < 0:
+                raise SourceError(f"mapping: counters.trigger_ticks = {t!r}; it must be the counter value "
+                                  "(an integer >= 0) at the start trigger")
+            m.counter_trigger_ticks = t
+            continue
         if role not in ("rev", "deg"):
-            raise SourceError(f"mapping: counter role must be rev or deg, got {role!r}")
+            raise SourceError(f"mapping: counter role must be rev or deg (or the key trigger_ticks), got {role!r}")
         _check_keys(f"counters.{role}", t, _COUNTER_KEYS)
         if t.get("kind", "edge_timestamp") not in ("edge_timestamp", "period"):
             raise SourceError(f"mapping: counters.{role}.kind must be edge_timestamp or period")
@@ -182,33 +194,10 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         Data per block, s.
     """
     out = []
-    trigger = None
-    # counters: unwrap with the first counter's first value as the time origin
-    for role in ("rev", "deg"):
-        if role not in m.counters:
-            continue
-        t = m.counters[role]
-        v, props, _ = read(f"counters.{role}", t)
-        if v.dtype.kind not in "ui" or v.dtype.itemsize > 4 or (v.size and v.min() < 0):
-            raise SourceError(f"{origin}: counters.{role}: channel has dtype {v.dtype}, expected "
-                              "unsigned integer counter ticks (uint32)")
-        ticks = v.astype(np.uint32)
-        kind = CounterKind.PERIOD if t.get("kind") == "period" else CounterKind.EDGE_TIMESTAMP
-        tb = float(_prop(t, props, "timebase_hz", 0.0))
-        if not tb > 0 or not math.isfinite(tb):
-            raise SourceError(f"{origin}: counters.{role}: no timebase_hz in the mapping or the "
-                              "channel properties")
-        bits = int(_prop(t, props, "bits", 32))
-        if kind == CounterKind.PERIOD:
-            cum = np.concatenate([[0], np.cumsum(ticks.astype(np.int64))[:-1]])
-        else:
-            if trigger is None:
-                trigger = int(ticks[0])
-            d = np.mod(ticks.astype(np.int64) - trigger, 1 << bits)
-            cum = np.concatenate([[d[0]], d[0] + np.cumsum(np.mod(np.diff(ticks.astype(np.int64)), 1 << bits))])
-        t_s = cum / tb
-        for a, b in _splits(t_s, block_s):
-            out.append(CounterBlock(role, kind, tb, bits, a, ticks[a:b].copy(), float(t_s[a])))
+    for tr in place_counters(m, read, origin=origin).trains:
+        for a, b in _splits(tr.t_s, block_s):
+            out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
+                                    float(tr.t_s[a])))
     if m.analog_channels:
         chans, cols, fs_found = [], [], []
         for role, t in m.analog_channels.items():
@@ -258,6 +247,166 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
             else:
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))
     out.sort(key=lambda blk: blk.time_s)
+    return out
+
+
+@dataclass(frozen=True)
+class PlacedTrain:
+    """One counter train on the recording's time axis (``t_s`` < 0: latched before the trigger)."""
+
+    role: str
+    kind: CounterKind
+    timebase_hz: float
+    bits: int
+    ticks: np.ndarray  # uint32 as read
+    t_s: np.ndarray  # float64, s since the trigger
+
+
+@dataclass(frozen=True)
+class CounterPlacement:
+    """The mapped counter trains and where they lie: ``metadata`` goes into ``sensors.counters``
+    (``trigger_ticks``, ``<role>.first_edge_ticks``) for processing to read."""
+
+    trains: tuple = ()
+    metadata: dict = field(default_factory=dict)
+
+
+def _int_setting(value, what):
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, np.integer):
+        value = int(value)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise SourceError(f"{what} = {value!r}; it must be an integer number of counter ticks")
+    return value
+
+
+def _read_counter(m, role, read, origin):
+    """Checked values of one mapped counter train: (table, kind, timebase_hz, bits, ticks, props)."""
+    t = m.counters[role]
+    where = f"{origin}: counters.{role}"
+    v, props, _ = read(f"counters.{role}", t)
+    v = np.asarray(v)
+    if v.dtype.kind not in "ui":
+        raise SourceError(f"{where}: channel has dtype {v.dtype}, expected unsigned integer counter ticks (uint32)")
+    if "bits" in t:
+        bits = t["bits"]
+    elif v.dtype == np.uint32:
+        bits = props.get("bits", 32)
+    else:
+        raise SourceError(f"{where}: channel has dtype {v.dtype}, not uint32: say the counter width with "
+                          f"bits = N in [counters.{role}] (e.g. bits = {8 * min(v.dtype.itemsize, 4)} for a "
+                          f"{8 * v.dtype.itemsize}-bit counter)")
+    if isinstance(bits, float) and bits.is_integer():
+        bits = int(bits)
+    if not isinstance(bits, (int, np.integer)) or isinstance(bits, bool) or not 2 <= int(bits) <= 32:
+        raise SourceError(f"{where}: bits = {bits!r}; the counter width must be an integer from 2 to 32")
+    bits = int(bits)
+    if v.size and (int(v.min()) < 0 or int(v.max()) >= 1 << bits):
+        i = int(np.argmax((v.astype(np.int64) < 0) | (v.astype(np.int64) >= 1 << bits)))
+        raise SourceError(f"{where}: value {int(v[i])} at index {i} is outside 0 .. 2**{bits} - 1 of a "
+                          f"{bits}-bit counter; check bits")
+    kind_name = t.get("kind", "edge_timestamp")
+    kind = CounterKind.PERIOD if kind_name == "period" else CounterKind.EDGE_TIMESTAMP
+    tb = float(_prop(t, props, "timebase_hz", 0.0))
+    if not tb > 0 or not math.isfinite(tb):
+        raise SourceError(f"{where}: no timebase_hz in the mapping or the channel properties")
+    ticks = v.astype(np.int64)
+    if kind == CounterKind.PERIOD:
+        bad = np.flatnonzero(ticks <= 0)
+        if bad.size:
+            raise SourceError(f"{where}: period {int(ticks[bad[0]])} ticks at index {int(bad[0])}; a period "
+                              "counter reports ticks > 0 between consecutive edges")
+    else:
+        step = np.mod(np.diff(ticks), 1 << bits)
+        bad = np.flatnonzero((step == 0) | (step >= 1 << (bits - 1)))
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise SourceError(f"{where}: value {int(ticks[i])} at index {i} is not after the previous value "
+                              f"{int(ticks[i - 1])} (a step of {int(step[i - 1]) - (1 << bits) if step[i - 1] else 0} "
+                              f"ticks, modulo 2**{bits}): edge timestamps must increase; is it a period "
+                              "counter (kind = \"period\") or a reordered channel?")
+    if "first_edge_ticks" in t and kind != CounterKind.PERIOD:
+        raise SourceError(f"{where}: first_edge_ticks applies to kind = \"period\" trains only; an "
+                          "edge-timestamp train is placed by [counters] trigger_ticks")
+    return t, kind, tb, bits, ticks, props
+
+
+def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacement:
+    """Put every mapped counter train on one time axis, t = 0 at the start trigger.
+
+    Edge-timestamp trains share one free-running timebase: the trigger's counter value is
+    ``[counters] trigger_ticks``, else a ``trigger_ticks`` channel property, else the first
+    value of the 1 ppr train (of the 360 ppr train without one); each train's first value
+    is placed by its signed difference to it modulo ``2**bits`` (so a train may start
+    before the trigger or after it, across a wrap), the rest by unwrapped steps. A period
+    train's edges follow ``first_edge_ticks`` (mapping or channel property: ticks from the
+    trigger to the edge that opens its first period); without it, it opens at the other
+    train's first edge if that train is placed, at the trigger if it is the only train,
+    and two period trains without it are refused.
+    """
+    if not m.counters:
+        return CounterPlacement()
+    got = {role: _read_counter(m, role, read, origin) for role in ("rev", "deg") if role in m.counters}
+    trigger = m.counter_trigger_ticks
+    if trigger is None:
+        trigger = next((_int_setting(g[5]["trigger_ticks"], f"{origin}: counters.{r}: channel property trigger_ticks")
+                        for r, g in got.items() if "trigger_ticks" in g[5]), None)
+    if trigger is None:
+        trigger = next((int(g[4][0]) for g in got.values() if g[1] == CounterKind.EDGE_TIMESTAMP and g[4].size), None)
+    placed, meta = {}, {}
+    if trigger is not None:
+        meta["trigger_ticks"] = int(trigger)
+    for role, (_t, kind, tb, bits, ticks, _props) in got.items():
+        if kind != CounterKind.EDGE_TIMESTAMP or not ticks.size:
+            continue
+        mod = 1 << bits
+        if not 0 <= trigger < mod:
+            raise SourceError(f"{origin}: counters.trigger_ticks = {trigger} is not a value of the {bits}-bit "
+                              f"counters.{role} (0 .. 2**{bits} - 1)")
+        d0 = (int(ticks[0]) - trigger) % mod
+        d0 = d0 - mod if d0 >= mod // 2 else d0
+        cum = d0 + np.concatenate([[0], np.cumsum(np.mod(np.diff(ticks), mod))])
+        placed[role] = cum / tb
+    periods = [r for r, g in got.items() if g[1] == CounterKind.PERIOD]
+    for role in periods:
+        t, _kind, tb, bits, ticks, props = got[role]
+        where = f"{origin}: counters.{role}"
+        if "first_edge_ticks" in t:
+            first = _int_setting(t["first_edge_ticks"], f"mapping: counters.{role}.first_edge_ticks")
+        elif "first_edge_ticks" in props:
+            first = _int_setting(props["first_edge_ticks"], f"{where}: channel property first_edge_ticks")
+        else:
+            others = [r for r in got if r != role]
+            other = others[0] if others else None
+            if other is None:
+                first = 0
+            elif other in placed or "first_edge_ticks" in got[other][0] or "first_edge_ticks" in got[other][5]:
+                if other not in placed:  # a period train with its own first edge: place it first
+                    periods.append(role)
+                    continue
+                first = int(round(float(placed[other][0]) * tb))
+            else:
+                raise SourceError(f"{where}: and counters.{other} are both period trains without "
+                                  "first_edge_ticks, so their relative phase is unknown; add first_edge_ticks = "
+                                  f"<ticks from the trigger to the edge that opens the first period> to "
+                                  f"[counters.{role}] and [counters.{other}] (or as a channel property)")
+        meta[role] = {"first_edge_ticks": int(first)}
+        placed[role] = (first + np.cumsum(ticks)) / tb
+    trains = tuple(PlacedTrain(role, g[1], g[2], g[3], g[4].astype(np.uint32), placed[role])
+                   for role, g in got.items())
+    return CounterPlacement(trains, meta)
+
+
+def counters_metadata(m: ImportMap, read, *, origin: str = "file") -> dict:
+    """The ``sensors.counters`` metadata of an import: each train's mapping table, with the
+    resolved ``trigger_ticks`` and period trains' ``first_edge_ticks`` (see :func:`place_counters`)."""
+    out = {r: dict(t) for r, t in m.counters.items()}
+    for key, value in place_counters(m, read, origin=origin).metadata.items():
+        if isinstance(value, dict):
+            out.setdefault(key, {}).update(value)
+        else:
+            out[key] = value
     return out
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, MappedFileSource, build_blocks, load_map
+from .import_map import ImportMap, MappedFileSource, build_blocks, counters_metadata, load_map
 from .sources import SourceError
 
 __all__ = ["TdmsSource"]
@@ -88,7 +88,7 @@ class TdmsSource(MappedFileSource):
 
     def metadata(self) -> dict:
         props = {k: _jsonable(v) for k, v in self._file.properties.items()}
-        sensors = {"counters": {r: {k: v for k, v in t.items()} for r, t in self.map.counters.items()},
+        sensors = {"counters": counters_metadata(self.map, self._read, origin=str(self.path)),
                    "adc": {r: dict(t) for r, t in self.map.analog_channels.items()},
                    "sampled": {r: dict(t) for r, t in self.map.sampled.items()}}
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},

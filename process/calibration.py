@@ -19,7 +19,7 @@ import scipy.interpolate
 
 from .. import __version__
 from ..recording.output import atomic_output
-from .edges import EdgeState, edges_step
+from .edges import CounterOrigin, counter_origin_from_metadata, edges_init, edges_step
 from .revolutions import RevolutionState, revolutions_step
 
 CALIBRATION_KIND = "crankpress.encoder_calibration"
@@ -37,6 +37,28 @@ MAX_MARK_ERROR_PITCH = 0.25
 
 class CalibrationError(ValueError):
     """A coast-down recording cannot give a calibration (too few revolutions, glitches)."""
+
+
+class InconsistentCalibrationError(CalibrationError):
+    """The marks scatter more between revolutions than the table they would give."""
+
+
+def check_consistent(cal: EncoderCalibration) -> None:
+    """Refuse a table whose marks scatter between revolutions more than the table's own RMS.
+
+    The scatter is the RMS over marks of the per-mark standard deviation over revolutions
+    (``spread_rms_deg``); a consistent coast-down repeats the pattern every revolution,
+    so its scatter is well below the pattern. Raises :class:`InconsistentCalibrationError`
+    saying what to check.
+    """
+    table_rms = float(np.std(cal.mark_deg - np.arange(cal.ppr) * (360.0 / cal.ppr)))
+    if cal.spread_rms_deg > table_rms:
+        raise InconsistentCalibrationError(
+            f"the marks scatter {cal.spread_rms_deg:.4g} deg RMS between the {cal.revolutions_used} revolutions, "
+            f"larger than the {table_rms:.4g} deg RMS table they would give; no table written. Is the index on a "
+            "degree mark of another encoder track, are revolutions glitched, is the counter timing jittery, or are "
+            "two encoders in one recording? Check the excluded revolutions (`crankpress info`) and record the "
+            "coast-down again")
 
 
 def table_to_json(table, kind: str, version: int, array_field: str) -> str:
@@ -175,8 +197,9 @@ def check_marks(marks: np.ndarray, ppr: int | None, origin: str) -> None:
                                "use the table calibrated for this encoder")
     if not np.all(np.isfinite(marks)):
         raise CalibrationError(f"{origin}: mark_deg holds {int(np.sum(~np.isfinite(marks)))} non-finite values")
-    if np.any(np.diff(marks) <= 0) or not 0 <= marks[0] < 360 / n * 2 or marks[-1] >= 360:
-        raise CalibrationError(f"{origin}: mark angles are not increasing within one revolution (0 .. 360 deg)")
+    if np.any(np.diff(marks) <= 0) or not -180 / n < marks[0] < 360 / n * 2 or marks[-1] >= 360:
+        raise CalibrationError(f"{origin}: mark angles are not increasing within one revolution "
+                               "(from about 0 to below 360 deg)")
     pitch = 360.0 / n
     err = np.abs(marks - np.arange(n) * pitch)
     if err.max() > MAX_MARK_ERROR_PITCH * pitch:
@@ -192,13 +215,13 @@ def encoder_ppr(metadata: dict) -> int | None:
     return int(ppr) if isinstance(ppr, (int, float)) and not isinstance(ppr, bool) else None
 
 
-def collect_revolutions(blocks, ppr: int = 360):
-    """Run edge unwrapping and revolution indexing over counter blocks.
+def collect_revolutions(blocks, ppr: int = 360, origin: CounterOrigin | None = None):
+    """Run edge unwrapping and revolution indexing over counter blocks (placed by ``origin``).
 
     Returns ``(rev_ticks, revolutions_list)``: every 1-ppr edge (int64 ticks) and the
     :class:`~crankpress.process.revolutions.Revolutions` outputs in order.
     """
-    e_state, r_state = EdgeState(), RevolutionState(ppr=ppr)
+    e_state, r_state = edges_init(origin), RevolutionState(ppr=ppr)
     rev_ticks, outs = [], []
     timebase = None
     for block in blocks:
@@ -215,15 +238,19 @@ def collect_revolutions(blocks, ppr: int = 360):
 
 
 def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float = 0.5,
-                          skip_first: int = 1, source: str = "") -> EncoderCalibration:
+                          skip_first: int = 1, source: str = "", origin: CounterOrigin | None = None,
+                          check: bool = True) -> EncoderCalibration:
     """Calibration table from the counter blocks of a coast-down.
 
     The spline is fitted only through the revolutions faster than ``min_speed_fraction``
     of the fastest: towards rest t(theta) turns singular and a spline through one knot per
     revolution fails there. Of those, the outermost (spline end conditions) and the first
     ``skip_first`` (release transient) are not used; flagged revolutions never are.
+    ``origin`` places the counter trains (:func:`~.edges.counter_origin_from_metadata`);
+    with ``check`` an inconsistent table is refused (:func:`check_consistent`). The
+    residual to expect of the table is its ``std_error_rms_deg``.
     """
-    rev_ticks, outs, timebase = collect_revolutions(blocks, ppr)
+    rev_ticks, outs, timebase = collect_revolutions(blocks, ppr, origin)
     if rev_ticks.shape[0] < 6:
         raise CalibrationError(f"only {rev_ticks.shape[0]} 1-ppr edges; a coast-down needs at least 6 revolutions")
     t_rev = rev_ticks / timebase
@@ -251,7 +278,10 @@ def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float =
     # A common offset of all marks cannot be told from a phase error of the index mark,
     # which is exact by assumption: the pattern is zero-mean by definition.
     mark_deg = np.arange(ppr) * (360.0 / ppr) + error_deg - error_deg.mean()
-    return EncoderCalibration(mark_deg=mark_deg, source=source, **stats)
+    cal = EncoderCalibration(mark_deg=mark_deg, source=source, **stats)
+    if check:
+        check_consistent(cal)
+    return cal
 
 
 def calibrate_recording(path) -> EncoderCalibration:
@@ -261,4 +291,4 @@ def calibrate_recording(path) -> EncoderCalibration:
     rec = open_recording(path)
     topics = ["/raw/encoder/rev", "/raw/encoder/deg"]
     blocks = (b for _, _, b in rec.iter_messages(topics))
-    return calibrate_from_blocks(blocks, source=str(Path(path).name))
+    return calibrate_from_blocks(blocks, source=str(Path(path).name), origin=counter_origin_from_metadata(rec.metadata))

@@ -33,7 +33,7 @@ from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
-from .edges import EdgeState, edges_step
+from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
@@ -91,6 +91,7 @@ class PipelineConfig:
     cycles: CyclesConfig | None = None
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
+    counters: CounterOrigin = field(default_factory=CounterOrigin)
 
     @classmethod
     def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
@@ -99,6 +100,7 @@ class PipelineConfig:
         names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
         geo = EngineGeometry(**{k: eng[k] for k in names if k in eng},
                              **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
+        kwargs.setdefault("counters", counter_origin_from_metadata(metadata))
         return cls(geometry=geo, **kwargs)
 
     def __post_init__(self):
@@ -132,7 +134,7 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
         cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=tuple(cfg.geometry.firing_tdc_deg))
         pressure = pressure_init(cfg.calibration, pcfg, timebase_hz)
         cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
-    return PipelineState(cfg, EdgeState(), RevolutionState(ppr=ppr), kin, pressure, cycles)
+    return PipelineState(cfg, edges_init(cfg.counters), RevolutionState(ppr=ppr), kin, pressure, cycles)
 
 
 def _phase(state: PipelineState) -> float | None:

@@ -1,7 +1,10 @@
 """Revolution indexing: which degree mark is which, counted from the 1-ppr edge.
 
 Every revolution (from one 1-ppr edge to the next) must hold exactly ``ppr`` fine-track
-edges, with no interval far off its neighbours. A revolution that does not is flagged
+edges, with no interval far off its neighbours. Mark 0 is the first fine edge after the
+1-ppr edge, or the one just before it when that lies within :data:`INDEX_MARK_FRACTION`
+of the local pitch: an index that coincides with a degree mark (a Z pulse aligned to A)
+then keeps its mark 0 whichever way timing jitter orders the two edges. A revolution that does not is flagged
 with the reason and excluded from everything downstream; it is never repaired.
 
 Stage contract: ``revolutions_step(state, edges) -> (state, Revolutions)``, pure; feed it
@@ -21,6 +24,9 @@ from .state import evolve
 #: An interval further than this factor from the mean of its two neighbours is a glitch
 #: (an edge displaced by more than about a quarter of a mark pitch).
 GLITCH_RATIO = 1.5
+#: A fine edge this fraction of the local pitch (or less) before the 1-ppr edge is mark 0
+#: of the revolution the 1-ppr edge starts (the index coincides with that mark).
+INDEX_MARK_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -87,26 +93,39 @@ class RevolutionState:
 
 
 @numba.njit(cache=True)
-def _index_revolutions(rev, deg, ppr, glitch_ratio, start, end, n_marks, code, glitch_k, glitch_x, mark_ticks):
+def _mark_zero(deg, lo, s, fraction):
+    """Index in ``deg`` (searched from ``lo``) of mark 0 for the 1-ppr edge at ``s``: the first
+    fine edge at or after ``s``, or the previous one if it lies within ``fraction`` of the
+    pitch between the two before ``s``."""
+    j = lo + np.searchsorted(deg[lo:], s)
+    if lo < j < deg.shape[0] and s - deg[j - 1] <= fraction * (deg[j] - deg[j - 1]):
+        return j - 1
+    return j
+
+
+@numba.njit(cache=True)
+def _index_revolutions(rev, deg, ppr, glitch_ratio, fraction, start, end, n_marks, code, glitch_k, glitch_x,
+                       mark_ticks):
     """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.
 
     Fills row ``i`` of the outputs for every revolution whose end edge is followed by a
-    fine edge (as the oracle in tests/oracles_process.py): ``code`` 0 valid, 1 wrong
-    count, 2 non-increasing, 3 glitch (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev
-    edges consumed, deg edges consumed).
+    fine edge (as the oracle in tests/oracles_process.py); mark 0 of each revolution by
+    :func:`_mark_zero`: ``code`` 0 valid, 1 wrong count, 2 non-increasing, 3 glitch
+    (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev edges
+    consumed, deg edges consumed).
     """
     n_rev, n_deg = rev.shape[0], deg.shape[0]
     ir, idg, n = 0, 0, 0
     while n_rev - ir >= 2 and n_deg - idg > 0 and deg[n_deg - 1] >= rev[ir + 1]:
         s, e = rev[ir], rev[ir + 1]
-        lo = idg + np.searchsorted(deg[idg:], s)
-        hi = idg + np.searchsorted(deg[idg:], e)
+        lo = _mark_zero(deg, idg, s, fraction)
+        hi = max(lo, _mark_zero(deg, lo, e, fraction))
         m = hi - lo
         start[n], end[n], n_marks[n], code[n] = s, e, m, 0
         if m != ppr:
             code[n] = 1
         else:
-            ok = deg[lo] >= s and deg[hi - 1] < e
+            ok = True
             for k in range(lo + 1, hi):
                 if deg[k] - deg[k - 1] <= 0:
                     ok = False
@@ -169,8 +188,8 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
     start, end, n_marks = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
     code, glitch_k, glitch_x = np.empty(cap, np.int64), np.zeros(cap, np.int64), np.zeros(cap)
     mark_ticks = np.full((cap, ppr), -1, dtype=np.int64)
-    n, used_rev, used_deg = _index_revolutions(rev, deg, ppr, GLITCH_RATIO, start, end, n_marks, code,
-                                               glitch_k, glitch_x, mark_ticks)
+    n, used_rev, used_deg = _index_revolutions(rev, deg, ppr, GLITCH_RATIO, INDEX_MARK_FRACTION, start, end,
+                                               n_marks, code, glitch_k, glitch_x, mark_ticks)
     index = np.arange(state.next_index, state.next_index + n, dtype=np.int64)
     code = code[:n]
     reasons = tuple((int(index[i]), _reason(int(code[i]), int(n_marks[i]), ppr, int(glitch_k[i]), float(glitch_x[i])))

@@ -17,7 +17,13 @@ from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_
 from crankpress.process.interp import lagrange4
 from crankpress.process.metrics import CycleFigures, MetricsConfig, imep_bar, pmax_refined
 from crankpress.process.pressure import _SIXTH
-from crankpress.process.revolutions import GLITCH_RATIO, Revolutions, RevolutionState, pending_edges
+from crankpress.process.revolutions import (
+    GLITCH_RATIO,
+    INDEX_MARK_FRACTION,
+    Revolutions,
+    RevolutionState,
+    pending_edges,
+)
 from crankpress.process.state import evolve
 
 
@@ -71,7 +77,7 @@ def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
     if marks.shape[0] != ppr:
         return f"{marks.shape[0]} marks instead of {ppr}"
     intervals = np.diff(marks)
-    if np.any(intervals <= 0) or marks[0] < start or marks[-1] >= end:
+    if np.any(intervals <= 0):
         return "non-increasing edge times"
     ratio = intervals[1:-1] / (0.5 * (intervals[:-2] + intervals[2:]))
     bad = np.nonzero((ratio > GLITCH_RATIO) | (ratio < 1.0 / GLITCH_RATIO))[0]
@@ -79,6 +85,15 @@ def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
         k = int(bad[0]) + 1
         return f"counter glitch: interval mark {k}->{k + 1} is {ratio[k - 1]:.2f}x its neighbours"
     return ""
+
+
+def _mark_zero_reference(deg: np.ndarray, s: int) -> int:
+    """Index of mark 0 for the 1-ppr edge at ``s``: the first fine edge at or after it, or the one
+    before when that lies within INDEX_MARK_FRACTION of the pitch between the two."""
+    j = int(np.searchsorted(deg, s))
+    if 0 < j < deg.shape[0] and s - deg[j - 1] <= INDEX_MARK_FRACTION * (deg[j] - deg[j - 1]):
+        return j - 1
+    return j
 
 
 def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tuple[RevolutionState, Revolutions]:
@@ -89,7 +104,8 @@ def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tupl
     rows = []
     while rev.shape[0] >= 2 and deg.shape[0] and deg[-1] >= rev[1]:
         start, end = int(rev[0]), int(rev[1])
-        lo, hi = np.searchsorted(deg, [start, end])
+        lo = _mark_zero_reference(deg, start)
+        hi = max(lo, lo + _mark_zero_reference(deg[lo:], end))
         marks = deg[lo:hi]
         reason = _check(marks, start, end, ppr)
         rows.append((start, end, marks if not reason else None, marks.shape[0], reason))

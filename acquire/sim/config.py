@@ -142,6 +142,9 @@ class EncoderConfig:
     #: index). Real engines: a fraction of a degree up to any angle. Ignored on the
     #: coast-down rig.
     index_angle_deg: float = 0.0
+    #: The index edge coincides with mark 0 (a Z pulse aligned to A): e_0 = 0 instead of
+    #: mark 0 lying just after the index.
+    index_on_mark: bool = False
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,8 @@ class CounterConfig:
     bits: int = 32
     #: Counter value at the trigger; -1 = draw from the run seed.
     start_ticks: int = -1
+    #: Edge-timing jitter of both counter trains, ns RMS (Gaussian, from the run seed).
+    jitter_ns: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -234,6 +239,8 @@ class SimConfig:
             raise SimConfigError("encoder.index_angle_deg must lie in (-360, 360) deg")
         if not 0.0 <= self.encoder.error_rms_deg <= 0.1:
             raise SimConfigError("encoder.error_rms_deg must lie in [0, 0.1]")
+        if not 0.0 <= self.counters.jitter_ns <= 1.0e5:
+            raise SimConfigError("counters.jitter_ns must lie in [0, 1e5] ns")
         if self.counters.start_ticks >= 2**self.counters.bits:
             raise SimConfigError("counters.start_ticks must be < 2**bits (or -1)")
 

@@ -20,13 +20,15 @@ __all__ = [
 
 
 def encoder_error_pattern_deg(ppr: int, rms_deg: float, seed: int,
-                              harmonic_fraction: float = 0.6, n_harmonics: int = 4):
+                              harmonic_fraction: float = 0.6, n_harmonics: int = 4,
+                              index_on_mark: bool = False):
     """Fixed angular error of each fine-track mark, deg (zero mean, given RMS).
 
     Low harmonics of the revolution (eccentricity, disc wobble) plus a mark-to-mark
     random part, drawn from ``seed`` alone so the same encoder appears in every
     recording. The sign is chosen so that mark 0 lies *after* the exact 1-ppr index
-    edge (``e_0 > 0``): counting marks from the index edge is then unambiguous.
+    edge (``e_0 > 0``); with ``index_on_mark`` mark 0 coincides with the index
+    (``e_0 = 0``, the other marks re-centred to zero mean before scaling).
 
     Returns
     -------
@@ -47,6 +49,10 @@ def encoder_error_pattern_deg(ppr: int, rms_deg: float, seed: int,
     e = (np.sqrt(hf) * harm / max(harm.std(), 1e-300)
          + np.sqrt(1.0 - hf) * rand / max(rand.std(), 1e-300))
     e -= e.mean()
+    if index_on_mark:
+        e -= e[0]
+        e[1:] -= e.sum() / (ppr - 1)
+        e[0] = 0.0
     std = e.std()
     e = e * (rms_deg / std) if std > 0 else e * 0.0
     if e[0] < 0.0:

@@ -129,10 +129,12 @@ class SimTestBed(Source):
         self._man_phase = float(rng.uniform(0.0, 2.0 * math.pi))
         self.start_ticks = cfg.counters.start_ticks if cfg.counters.start_ticks >= 0 else drawn_start
         self._noise_seq = s_noise
+        # edge jitter: a fourth stream of the run seed (the first three stay as they were)
+        self._jitter_seq = np.random.SeedSequence(self.seed, spawn_key=(3,))
 
         enc = cfg.encoder
         self.encoder_error_deg = sn.encoder_error_pattern_deg(
-            enc.ppr, enc.error_rms_deg, enc.seed, enc.harmonic_fraction, enc.n_harmonics)
+            enc.ppr, enc.error_rms_deg, enc.seed, enc.harmonic_fraction, enc.n_harmonics, enc.index_on_mark)
         self.mark_deg = sn.mark_angles_deg(self.encoder_error_deg)
 
         self._theta_tab = cb.local_angle_table_deg(cfg.combustion.table_step_deg)
@@ -306,6 +308,7 @@ class SimTestBed(Source):
     # ---- blocks -------------------------------------------------------------------------
     def blocks(self) -> Iterator:
         self._edge_times = {}
+        self._jitter_rng = np.random.default_rng(self._jitter_seq)
         if self.mode == "coast_down":
             yield from self._blocks_coast_down()
         else:
@@ -320,6 +323,8 @@ class SimTestBed(Source):
     def _counter_block(self, channel, first_edge, t_s):
         self._edge_times.setdefault(channel, []).append(np.asarray(t_s, dtype=np.float64))
         c = self.config.counters
+        if c.jitter_ns > 0.0:  # the edges stay in order: jitter is far below a mark pitch
+            t_s = np.sort(t_s + self._jitter_rng.normal(0.0, 1e-9 * c.jitter_ns, len(t_s)))
         return CounterBlock(channel, CounterKind.EDGE_TIMESTAMP, c.timebase_hz, c.bits,
                             first_edge, sn.latch_ticks(t_s, self.start_ticks,
                                                        c.timebase_hz, c.bits),

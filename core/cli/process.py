@@ -36,6 +36,7 @@ def run_calibrate(args) -> int:
     import numpy as np
 
     from ..process.calibration import calibrate_from_blocks
+    from ..process.edges import counter_origin_from_metadata
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
@@ -56,7 +57,8 @@ def run_calibrate(args) -> int:
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
     try:
-        cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name)
+        cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name,
+                                    origin=counter_origin_from_metadata(rec.metadata))
     except ValueError as exc:
         raise type(exc)(f"{args.file}: {exc}") from None
     cal.save(args.output, inputs=(args.file,))
@@ -66,6 +68,8 @@ def run_calibrate(args) -> int:
           f"range {err.min():+.4f} .. {err.max():+.4f} deg")
     print(f"  scatter between revolutions {cal.spread_rms_deg:.5f} deg RMS, "
           f"standard error of the table {cal.std_error_rms_deg:.5f} deg RMS")
+    print(f"  expected residual of the table: {cal.std_error_rms_deg:.5f} deg RMS "
+          f"({cal.std_error_rms_deg / max(float(err.std()), 1e-300):.1%} of the mark errors)")
     return 0
 
 
