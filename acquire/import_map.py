@@ -361,10 +361,10 @@ def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacem
         if kind != CounterKind.EDGE_TIMESTAMP or not ticks.size:
             continue
         mod = 1 << bits
-        if not 0 <= trigger < mod:
-            raise SourceError(f"{origin}: counters.trigger_ticks = {trigger} is not a value of the {bits}-bit "
-                              f"counters.{role} (0 .. 2**{bits} - 1)")
-        d0 = (int(ticks[0]) - trigger) % mod
+        if not 0 <= trigger < 1 << 32:
+            raise SourceError(f"{origin}: counters.trigger_ticks = {trigger} is not a 32-bit counter value "
+                              "(0 .. 2**32 - 1)")
+        d0 = (int(ticks[0]) - trigger) % mod  # a narrower counter holds the low bits of the same count
         d0 = d0 - mod if d0 >= mod // 2 else d0
         cum = d0 + np.concatenate([[0], np.cumsum(np.mod(np.diff(ticks), mod))])
         placed[role] = cum / tb

@@ -205,6 +205,7 @@ class PressureState:
     sample_rate_hz: float = 0.0
     col: tuple = ()  # column of each output channel in the analogue blocks
     samples_first: int = 0  # ADC sample index of samples[0]
+    adc_first: int = 0  # ADC sample index of the stream's first sample
     samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # raw ADC codes (output columns)
     code_scale: np.ndarray = field(default_factory=_empty)  # value = code * scale + offset, per column
     code_offset: np.ndarray = field(default_factory=_empty)
@@ -430,7 +431,8 @@ def _add_samples(state: PressureState, block) -> PressureState:
         dtype = (block.codes if isinstance(block, AnalogBlock) else block.parts[0]).dtype
         state = evolve(state, col=col, sample_rate_hz=float(block.sample_rate_hz),
                        samples=np.zeros((0, len(col)), dtype), samples_first=block.first_sample,
-                       next_sample=block.first_sample, code_scale=scale, code_offset=offset, scaling=scaling)
+                       adc_first=block.first_sample, next_sample=block.first_sample, code_scale=scale,
+                       code_offset=offset, scaling=scaling)
     if block.first_sample != state.next_sample:
         raise PressureInputError(
             f"analogue block starts at sample {block.first_sample}, expected {state.next_sample} "
@@ -563,6 +565,12 @@ def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
     col0 = j0 - room.fine_store_first
     m = _fine_kernel(th, tn, j0, j1, step, state.sample_rate_hz, state.samples, first, col0, room.fine_store_t,
                      room.fine_store, state.code_scale, state.code_offset)
+    if m < 0 and first == state.adc_first:  # edges latched before the ADC started: skip those grid points
+        u = np.floor(room.fine_store_t[col0:col0 + j1 - j0] * state.sample_rate_hz)
+        skip = int(np.argmax(u >= first + 1)) if np.any(u >= first + 1) else j1 - j0
+        if skip == j1 - j0:
+            return evolve(state, next_fine=j1), None, True, 0
+        return _produce_fine(evolve(state, next_fine=j0 + skip), th, tn)
     if m < 0:  # the samples were trimmed away (cannot happen in order)
         raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
     if m == 0:
