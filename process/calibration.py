@@ -291,4 +291,5 @@ def calibrate_recording(path) -> EncoderCalibration:
     rec = open_recording(path)
     topics = ["/raw/encoder/rev", "/raw/encoder/deg"]
     blocks = (b for _, _, b in rec.iter_messages(topics))
-    return calibrate_from_blocks(blocks, source=str(Path(path).name), origin=counter_origin_from_metadata(rec.metadata))
+    return calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, source=str(Path(path).name),
+                                 origin=counter_origin_from_metadata(rec.metadata))

@@ -2,8 +2,11 @@
 after the trigger, in either order and across a 32-bit wrap; period trains with a first-edge
 tick; bad counter channels refused by name."""
 
+import re
+
 import numpy as np
 import pytest
+from oracles_process import revolutions_step_reference
 
 nptdms = pytest.importorskip("nptdms")
 
@@ -14,7 +17,10 @@ from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
 from crankpress.acquire.sources import SourceError  # noqa: E402
 from crankpress.acquire.tdms_import import TdmsSource  # noqa: E402
 from crankpress.cli import main  # noqa: E402
+from crankpress.process.calibration import EncoderCalibration  # noqa: E402
+from crankpress.process.edges import counter_origin_from_metadata, edges_init, edges_step  # noqa: E402
 from crankpress.process.offline import process_recording  # noqa: E402
+from crankpress.process.revolutions import RevolutionState, revolutions_step  # noqa: E402
 from crankpress.recording.blocks import CounterKind  # noqa: E402
 from crankpress.recording.reader import open_recording  # noqa: E402
 
@@ -262,3 +268,87 @@ def test_uint16_counters_with_bits_are_unwrapped(base, tmp_path):
     want = _since_trigger(arrays["deg"][:2000]) - _since_trigger(rev[:1])
     np.testing.assert_array_equal(np.round(t["deg"] * TB_HZ).astype(np.int64), want)
     assert {b.bits for b in src.blocks() if getattr(b, "channel", "") == "deg"} == {16}
+
+
+# ---- the index on a degree mark, and calibrate's refusal -------------------------------------------
+
+def _coast(tmp_path, name, **cfg):
+    """A recorded coast-down of the given simulator settings, and its test bed (for the truth)."""
+    sim = SimTestBed(SimConfig().replace(**cfg), mode="coast_down", seed=5)
+    path = tmp_path / f"{name}.mcap"
+    record(sim, path, progress=False)
+    return path, sim
+
+
+def _strict_counts(rev, deg):
+    """Marks per revolution by strict ordering (fine edges at or after each 1 ppr edge)."""
+    return np.diff(np.searchsorted(deg, rev))
+
+
+def test_index_on_mark_with_jitter_keeps_every_revolution(tmp_path):
+    """Jitter puts mark 0 before or after the coincident index at random: strict ordering would give
+    359 or 361 marks; the rule assigns mark 0 by position, the kernel matching its NumPy oracle."""
+    path, sim = _coast(tmp_path, "coin", encoder={"index_on_mark": True}, counters={"jitter_ns": 40.0})
+    assert sim.encoder_error_deg[0] == 0.0 and abs(sim.encoder_error_deg.mean()) < 1e-15
+    blocks = open_recording(path).blocks("/raw/encoder/rev") + open_recording(path).blocks("/raw/encoder/deg")
+    blocks.sort(key=lambda b: b.time_s)
+    origin = counter_origin_from_metadata(open_recording(path).metadata)
+    e_state, ra, rb = edges_init(origin), RevolutionState(), RevolutionState()
+    got, ref, ticks = [], [], {"rev": [], "deg": []}
+    for b in blocks:
+        e_state, e = edges_step(e_state, b)
+        ticks[e.channel].append(e.ticks)
+        ra, x = revolutions_step(ra, e)
+        rb, y = revolutions_step_reference(rb, e)
+        got.append(x)
+        ref.append(y)
+    rev, deg = np.concatenate(ticks["rev"]), np.concatenate(ticks["deg"])
+    counts = _strict_counts(rev, deg)
+    assert {359, 361} <= set(counts.tolist())  # the case is exercised: strict ordering fails
+    valid = np.concatenate([x.valid for x in got])
+    assert valid.size == rev.size - 1 and valid.all()
+    for x, y in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(x.mark_ticks, y.mark_ticks)
+        assert x.reasons == y.reasons
+    marks = np.concatenate([x.mark_ticks for x in got])
+    before = marks[:, 0] < np.concatenate([x.start_ticks for x in got])
+    assert 0 < before.sum() < before.size  # mark 0 on both sides of the index
+    # a real glitch is still flagged: one fine edge displaced by half a pitch
+    deg2 = deg.copy()
+    k = int(np.searchsorted(deg2, rev[4])) + 100
+    deg2[k] = (deg2[k] + deg2[k + 1]) // 2
+    from crankpress.process.edges import EdgeTimes
+    st, _ = revolutions_step(RevolutionState(), EdgeTimes("rev", 0, rev, 80e6))
+    _, out = revolutions_step(st, EdgeTimes("deg", 0, deg2, 80e6))
+    assert [r for r, _ in out.reasons] == [4] and "counter glitch" in out.reasons[0][1]
+
+
+@pytest.mark.parametrize("encoder", [{"index_on_mark": True},
+                                     {"index_on_mark": True, "seed": 31, "error_rms_deg": 0.015, "ppr": 720,
+                                      "harmonic_fraction": 0.8}])
+def test_calibrate_with_the_index_on_a_mark(tmp_path, capsys, encoder):
+    """Coincident index/mark with 40 ns jitter: the table's residual against the true marks is within
+    5 % of the pattern's RMS, and calibrate prints the residual it expects."""
+    path, sim = _coast(tmp_path, "coin", encoder=encoder, counters={"jitter_ns": 40.0})
+    out = tmp_path / "enc.json"
+    assert main(["calibrate", str(path), "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    cal = EncoderCalibration.load(out, ppr=encoder.get("ppr", 360))
+    pattern = sim.encoder_error_deg
+    resid = cal.mark_deg - sim.mark_deg
+    resid_rms = float(np.sqrt(np.mean(resid**2)))
+    assert resid_rms < 0.05 * pattern.std(), (resid_rms, pattern.std())
+    assert f"expected residual of the table: {cal.std_error_rms_deg:.5f} deg RMS" in printed
+    assert cal.spread_rms_deg < float(np.std(cal.mark_deg - np.arange(cal.ppr) * 360.0 / cal.ppr))
+
+
+def test_calibrate_refuses_an_inconsistent_coast_down(tmp_path, capsys):
+    """Heavy timing jitter (the marks scatter more between revolutions than the pattern): refused,
+    exit status non-zero, nothing written, the message says why and what to check."""
+    path, _ = _coast(tmp_path, "jittery", counters={"jitter_ns": 15000.0})
+    out = tmp_path / "enc.json"
+    assert main(["calibrate", str(path), "-o", str(out)]) != 0
+    err = capsys.readouterr().err
+    assert not out.exists()
+    assert re.search(r"the marks scatter 0\.\d+ deg RMS between the \d+ revolutions, larger than the 0\.\d+ deg RMS "
+                     r"table they would give; no table written\. Is the index on a degree mark", err), err

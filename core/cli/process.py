@@ -35,7 +35,7 @@ def add_calibrate(sub) -> None:
 def run_calibrate(args) -> int:
     import numpy as np
 
-    from ..process.calibration import calibrate_from_blocks
+    from ..process.calibration import calibrate_from_blocks, encoder_ppr
     from ..process.edges import counter_origin_from_metadata
     from ..recording.output import check_output
     from ..recording.reader import open_recording
@@ -57,8 +57,8 @@ def run_calibrate(args) -> int:
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
     try:
-        cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name,
-                                    origin=counter_origin_from_metadata(rec.metadata))
+        cal = calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, min_speed_fraction=args.min_speed,
+                                    source=args.file.name, origin=counter_origin_from_metadata(rec.metadata))
     except ValueError as exc:
         raise type(exc)(f"{args.file}: {exc}") from None
     cal.save(args.output, inputs=(args.file,))
