@@ -3,6 +3,7 @@ after the trigger, in either order and across a 32-bit wrap; period trains with 
 tick; bad counter channels refused by name."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,6 +42,16 @@ MAP = "".join(f'[analog.channels.{r}]\ngroup = "ADC"\nchannel = "{n}"\n' for r, 
 def _counter_map(rev="", deg="", top=""):
     return (f"[counters]\n{top}\n[counters.rev]\ngroup = 'Encoder'\nchannel = 'rev'\n{rev}\n"
             f"[counters.deg]\ngroup = 'Encoder'\nchannel = 'deg'\n{deg}\n" + MAP)
+
+
+def _doc_mapping(trigger_ticks):
+    """The first mapping of docs/importing.md, "Free-running counters and period counters", with
+    this run's counter value at the trigger."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "importing.md").read_text()
+    section = doc[doc.index("### Free-running counters and period counters"):]
+    block = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    assert "trigger_ticks = 3203456" in block
+    return block.replace("trigger_ticks = 3203456", f"trigger_ticks = {trigger_ticks}")
 
 
 @pytest.fixture(scope="module")
@@ -164,8 +175,9 @@ def test_free_running_trains_on_one_time_axis(base, case):
         deg = deg[_first_deg_after(arrays, 1) + (37 if case.endswith("deg first") else 0):]
         if case.endswith("deg first"):
             rev = rev[1:]
+    mapping = _doc_mapping(trigger) if case == "before, deg first" else _counter_map(top=top)
     imp, got = _import_and_process(d, case.replace(", ", "_").replace(" ", "_"),
-                                   (arrays, rev, deg, codes, rev_props), _counter_map(top=top))
+                                   (arrays, rev, deg, codes, rev_props), mapping)
     first_t = {r: imp.blocks(f"/raw/encoder/{r}")[0].time_s for r in ("rev", "deg")}
     assert abs(first_t["rev"]) < 0.2 and abs(first_t["deg"]) < 0.2  # not 53.7 s late
     assert (first_t["deg"] < first_t["rev"]) == case.endswith("deg first")
