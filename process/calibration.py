@@ -55,9 +55,9 @@ def check_consistent(cal: EncoderCalibration) -> None:
     if cal.spread_rms_deg > table_rms:
         raise InconsistentCalibrationError(
             f"the marks scatter {cal.spread_rms_deg:.4g} deg RMS between the {cal.revolutions_used} revolutions, "
-            f"larger than the {table_rms:.4g} deg RMS table they would give; no table written. Is the index on a "
-            "degree mark of another encoder track, are revolutions glitched, is the counter timing jittery, or are "
-            "two encoders in one recording? Check the excluded revolutions (`crankpress info`) and record the "
+            f"larger than the {table_rms:.4g} deg RMS table they would give; no table written. Are marks miscounted "
+            "(an index on a degree mark) or revolutions glitched, is the counter timing jittery, or does the "
+            "recording mix two encoders? Check the excluded revolutions (`crankpress info`) and record the "
             "coast-down again")
 
 

@@ -19,7 +19,7 @@ from crankpress.acquire.sources import SourceError  # noqa: E402
 from crankpress.acquire.tdms_import import TdmsSource  # noqa: E402
 from crankpress.cli import main  # noqa: E402
 from crankpress.process.calibration import EncoderCalibration  # noqa: E402
-from crankpress.process.edges import counter_origin_from_metadata, edges_init, edges_step  # noqa: E402
+from crankpress.process.edges import EdgeTimes, counter_origin_from_metadata, edges_init, edges_step  # noqa: E402
 from crankpress.process.offline import process_recording  # noqa: E402
 from crankpress.process.revolutions import RevolutionState, revolutions_step  # noqa: E402
 from crankpress.recording.blocks import CounterKind  # noqa: E402
@@ -322,6 +322,11 @@ def test_index_on_mark_with_jitter_keeps_every_revolution(tmp_path):
     for x, y in zip(got, ref, strict=True):
         np.testing.assert_array_equal(x.mark_ticks, y.mark_ticks)
         assert x.reasons == y.reasons
+    # chunk-size invariance: all edges in one go give the same revolutions
+    st, _ = revolutions_step(RevolutionState(), EdgeTimes("rev", 0, rev, 80e6))
+    _, whole = revolutions_step(st, EdgeTimes("deg", 0, deg, 80e6))
+    n = len(whole)
+    np.testing.assert_array_equal(whole.mark_ticks, np.concatenate([x.mark_ticks for x in got])[:n])
     marks = np.concatenate([x.mark_ticks for x in got])
     before = marks[:, 0] < np.concatenate([x.start_ticks for x in got])
     assert 0 < before.sum() < before.size  # mark 0 on both sides of the index
@@ -329,7 +334,6 @@ def test_index_on_mark_with_jitter_keeps_every_revolution(tmp_path):
     deg2 = deg.copy()
     k = int(np.searchsorted(deg2, rev[4])) + 100
     deg2[k] = (deg2[k] + deg2[k + 1]) // 2
-    from crankpress.process.edges import EdgeTimes
     st, _ = revolutions_step(RevolutionState(), EdgeTimes("rev", 0, rev, 80e6))
     _, out = revolutions_step(st, EdgeTimes("deg", 0, deg2, 80e6))
     assert [r for r, _ in out.reasons] == [4] and "counter glitch" in out.reasons[0][1]
@@ -363,4 +367,5 @@ def test_calibrate_refuses_an_inconsistent_coast_down(tmp_path, capsys):
     err = capsys.readouterr().err
     assert not out.exists()
     assert re.search(r"the marks scatter 0\.\d+ deg RMS between the \d+ revolutions, larger than the 0\.\d+ deg RMS "
-                     r"table they would give; no table written\. Is the index on a degree mark", err), err
+                     r"table they would give; no table written\. Are marks miscounted \(an index on a degree "
+                     r"mark\)", err), err
