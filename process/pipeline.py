@@ -42,7 +42,7 @@ from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
-from .edges import EdgeState, edges_step
+from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, pressure_init, pressure_step
@@ -109,6 +109,7 @@ class PipelineConfig:
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
     tdc_offset_deg: float | None = 0.0
+    counters: CounterOrigin = field(default_factory=CounterOrigin)
 
     @classmethod
     def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
@@ -117,6 +118,7 @@ class PipelineConfig:
         names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
         geo = EngineGeometry(**{k: eng[k] for k in names if k in eng},
                              **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
+        kwargs.setdefault("counters", counter_origin_from_metadata(metadata))
         return cls(geometry=geo, **kwargs)
 
     def __post_init__(self):
@@ -157,7 +159,7 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     if cfg.with_pressure:
         pressure, cycles = _pressure_stages(cfg, cfg.calibration, timebase_hz)
-    return PipelineState(cfg, EdgeState(), RevolutionState(ppr=ppr), kin, pressure, cycles)
+    return PipelineState(cfg, edges_init(cfg.counters), RevolutionState(ppr=ppr), kin, pressure, cycles)
 
 
 def _phase(state: PipelineState) -> float | None:

@@ -35,7 +35,8 @@ def add_calibrate(sub) -> None:
 def run_calibrate(args) -> int:
     import numpy as np
 
-    from ..process.calibration import calibrate_from_blocks
+    from ..process.calibration import calibrate_from_blocks, encoder_ppr
+    from ..process.edges import counter_origin_from_metadata
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
@@ -56,7 +57,8 @@ def run_calibrate(args) -> int:
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
     try:
-        cal = calibrate_from_blocks(blocks, min_speed_fraction=args.min_speed, source=args.file.name)
+        cal = calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, min_speed_fraction=args.min_speed,
+                                    source=args.file.name, origin=counter_origin_from_metadata(rec.metadata))
     except ValueError as exc:
         raise type(exc)(f"{args.file}: {exc}") from None
     cal.save(args.output, inputs=(args.file,))
@@ -66,6 +68,8 @@ def run_calibrate(args) -> int:
           f"range {err.min():+.4f} .. {err.max():+.4f} deg")
     print(f"  scatter between revolutions {cal.spread_rms_deg:.5f} deg RMS, "
           f"standard error of the table {cal.std_error_rms_deg:.5f} deg RMS")
+    print(f"  expected residual of the table: {cal.std_error_rms_deg:.5f} deg RMS "
+          f"({cal.std_error_rms_deg / max(float(err.std()), 1e-300):.1%} of the mark errors)")
     return 0
 
 
@@ -130,11 +134,14 @@ def run_process(args) -> int:
             print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
                   "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
-        from ..process.calibration import EncoderCalibration, encoder_ppr
+        from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
         cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
         if cal is None:
             print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
+        else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
+            check_against_recording(cal, (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"])),
+                                    str(args.encoder))
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)
