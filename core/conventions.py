@@ -31,9 +31,11 @@ REV_DEG = 360.0
 N_CYLINDERS = 3
 #: Firing TDC of each cylinder in the cycle, deg (firing order 1-2-3).
 FIRING_TDC_DEG = (0.0, 240.0, 480.0)
-#: Start of the analysis window of engine cycle 0, deg: the firing TDC of cylinder 1 minus
-#: half a firing interval (720 / 3 / 2), so that each window holds every cylinder's
-#: firing TDC whole. Cycle ``k`` spans ``[CYCLE_START_DEG + 720 k, CYCLE_START_DEG + 720 (k + 1))``.
+#: Start of the analysis window of engine cycle 0 of the default engine, deg:
+#: ``cycle_start_deg(FIRING_TDC_DEG)`` = -120 (half of the 240 deg firing interval of three
+#: cylinders). It is right for three evenly firing cylinders only: any other engine takes
+#: :func:`cycle_start_deg` of its own firing TDCs (-90 for four cylinders, -180 for two, -360
+#: for one). Cycle ``k`` spans ``[CYCLE_START_DEG + 720 k, CYCLE_START_DEG + 720 (k + 1))``.
 CYCLE_START_DEG = -120.0
 #: Firing order, 1-based cylinder numbers.
 FIRING_ORDER = (1, 2, 3)
@@ -73,6 +75,16 @@ def cycle_of(theta_deg, cylinder: int = 1, firing_tdc=FIRING_TDC_DEG):
 def firing_tdc_deg(cycle, cylinder: int, firing_tdc=FIRING_TDC_DEG) -> float:
     """Crank angle (deg) of the firing TDC of ``cylinder`` (1-based) in ``cycle``."""
     return CYCLE_DEG * cycle + firing_tdc[cylinder - 1]
+
+
+def cycle_start_deg(firing_tdc=FIRING_TDC_DEG) -> float:
+    """Start of the analysis window of engine cycle 0, deg, for an engine with these firing TDCs.
+
+    The firing TDC of cylinder 1 minus half the mean firing interval, ``720 / n / 2``, so
+    that for evenly firing cylinders each window holds every firing TDC with the half
+    interval on either side of it whole (the merged trace's owner windows).
+    """
+    return float(firing_tdc[0]) - 0.5 * CYCLE_DEG / len(firing_tdc)
 
 
 def ns_from_s(time_s: float) -> int:

@@ -15,8 +15,12 @@ import numba
 import numpy as np
 
 from ..conventions import FIRING_TDC_DEG
+from ..engine import EngineGeometry
 from .pressure import AngleTrace
 from .state import evolve
+
+#: Values of :attr:`CyclesConfig.pegging_method`.
+PEGGING_METHODS = ("auto", "manifold", "polytropic", "fixed")
 
 
 @dataclass(frozen=True)
@@ -33,12 +37,56 @@ class CyclesConfig:
         Least mean firing-minus-gas-exchange pressure per cylinder for the TDC decision.
     phase_deg : float or None
         Force the trigger phase (0 or 360) instead of detecting it (e.g. from a cam signal).
+    cylinders : tuple of int or None
+        Engine cylinders (1-based) of the pressure columns, in column order: the indicated
+        ones (e.g. ``(1, 3)``); None = every cylinder of ``firing_tdc_deg``.
+    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+        How the piezo offsets are found (:mod:`.pegging`): two-BDC pegging on the manifold
+        pressure, a polytropic fit on compression, or a fixed pressure at intake BDC;
+        "auto" = "manifold" when the traces carry a manifold column, else "polytropic".
+    polytropic_n : float or None
+        Polytropic exponent of the compression fit; None = fitted per cycle.
+    polytropic_window_deg : tuple of float
+        Local angles (deg) of the compression fit: after IVC, before combustion.
+    intake_bdc_bar : float
+        Absolute pressure at intake BDC of ``pegging_method = "fixed"``, bar.
+    geometry : EngineGeometry or None
+        The engine (its volume curve, for the polytropic fit); None = the default engine.
     """
 
     firing_tdc_deg: tuple = FIRING_TDC_DEG
     peg_half_width_deg: float = 2.5
     min_contrast_bar: float = 1.0
     phase_deg: float | None = None
+    cylinders: tuple | None = None
+    pegging_method: str = "auto"
+    polytropic_n: float | None = 1.32
+    polytropic_window_deg: tuple = (-100.0, -30.0)
+    intake_bdc_bar: float = 1.0
+    geometry: EngineGeometry | None = None
+
+    def __post_init__(self):
+        n = len(self.firing_tdc_deg)
+        if self.pegging_method not in PEGGING_METHODS:
+            raise ValueError(f"pegging_method must be one of {PEGGING_METHODS}, got {self.pegging_method!r}")
+        if self.cylinders is not None:
+            bad = [c for c in self.cylinders if not (isinstance(c, int) and 1 <= c <= n)]
+            if bad or not self.cylinders or len(set(self.cylinders)) != len(self.cylinders):
+                raise ValueError(f"cylinders must be distinct cylinder numbers 1..{n} (the engine has {n}), "
+                                 f"got {self.cylinders}")
+        a, b = self.polytropic_window_deg
+        if not -180.0 <= a < b < 0.0:
+            raise ValueError(f"polytropic_window_deg must lie within compression, -180 <= a < b < 0 deg, "
+                             f"got {self.polytropic_window_deg}")
+        if self.polytropic_n is not None and not 1.0 < self.polytropic_n < 2.0:
+            raise ValueError(f"polytropic_n must lie in (1, 2) (about 1.3 on compression), got {self.polytropic_n}")
+        if not self.intake_bdc_bar > 0.0:
+            raise ValueError(f"intake_bdc_bar must be > 0 bar (absolute), got {self.intake_bdc_bar}")
+
+    @property
+    def indicated(self) -> tuple:
+        """Engine cylinders (1-based) of the pressure columns."""
+        return tuple(self.cylinders) if self.cylinders is not None else tuple(range(1, len(self.firing_tdc_deg) + 1))
 
 
 @dataclass(frozen=True)
@@ -205,7 +253,12 @@ def trim_before(buf: GridBuffer, first: int) -> GridBuffer:
 
 @dataclass(frozen=True)
 class CyclesState:
-    """What the stage carries: buffers, phase, knot cache, next cycles to produce."""
+    """What the stage carries: buffers, phase, knot cache, next cycles to produce.
+
+    ``n_cylinders`` counts the pressure columns (the indicated cylinders); column ``c`` is
+    engine cylinder ``cylinders[c]`` (1-based) with its firing TDC at ``tdc_deg[c]``; the
+    manifold, when recorded, is column ``n_cylinders``. ``pegging`` is the method in use
+    ("auto" resolved at the first data)."""
 
     config: CyclesConfig
     n_cylinders: int
@@ -216,6 +269,9 @@ class CyclesState:
     knots: dict = field(default_factory=dict)  # (cyl 0-based, k) -> offset bar or reason str
     next_k: tuple = ()  # per cylinder
     next_engine: int = 0
+    cylinders: tuple = ()
+    tdc_deg: tuple = ()
+    pegging: str = "auto"
 
 
 @numba.njit(cache=True)

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from ..conventions import CYCLE_DEG
+from ..conventions import CYCLE_DEG, cycle_start_deg
 from .cycle_store import (
     CyclesConfig,
     CyclesOut,
@@ -56,7 +56,7 @@ from .cycle_store import (
     trim_before,
 )
 from .merging import engine_cycles
-from .pegging import bdc_deg, knot_range, peg_batch, window_reason
+from .pegging import knot_deg, knot_local_deg, knot_range, knot_reach_deg, peg_batch, window_reason
 from .phase import FiringTdcError, detect_phase
 from .pressure import PressureOut
 from .state import evolve
@@ -70,10 +70,12 @@ def cycles_init(config: CyclesConfig | None = None, fine_step_deg: float = 0.1,
     """Initial state for grids of the given steps (as in :class:`.PressureConfig`)."""
     cfg = config if config is not None else CyclesConfig()
     tdc = cfg.firing_tdc_deg
-    if list(tdc) != sorted(tdc) or tdc[0] != 0.0:
-        raise ValueError(f"firing_tdc_deg must be ascending from 0, got {tdc}")
-    return CyclesState(cfg, len(tdc), GridBuffer(fine_step_deg), GridBuffer(grid_step_deg),
-                       phase_deg=cfg.phase_deg)
+    if tdc[0] != 0.0 or len(set(tdc)) != len(tdc) or not all(0.0 <= t < CYCLE_DEG for t in tdc):
+        raise ValueError(f"firing_tdc_deg must be distinct angles in [0, 720) deg, cylinder 1 at 0, got {tdc}")
+    cyls = cfg.indicated
+    return CyclesState(cfg, len(cyls), GridBuffer(fine_step_deg), GridBuffer(grid_step_deg),
+                       phase_deg=cfg.phase_deg, cylinders=cyls, tdc_deg=tuple(float(tdc[c - 1]) for c in cyls),
+                       pegging=cfg.pegging_method)
 
 
 @functools.lru_cache(maxsize=8)
@@ -91,7 +93,7 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
     runs of consecutive produced cycles, whose fine pressures are consecutive rows of one
     array: (index of the first in the list, rows) - for batch kernels downstream.
     """
-    tdc_c = state.config.firing_tdc_deg[c]
+    tdc_c = state.tdc_deg[c]
     fine, grid = state.fine, state.grid
     xp, fp, vals = knot_range(state, knots, c, ks[0] - 1, ks[-1] + 1)
     kidx = np.arange(len(ks))  # window k: knots k-1, k, k+1 (-900, -180, +540 deg)
@@ -108,17 +110,18 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
         if badf[w] == -1 and badg[w] == -1 and f0 == f0 and f1 == f1 and f2 == f2:  # (NaN: knot missing)
             if run0 is None:
                 run0 = w
-            res.append(CylinderCycle(k, c + 1, al[w] + 360.0, float(fine.store_t[iaf[w] + i_tdc]), th_f, pf[w],
-                                     th_g, pg[w], fp[w:w + 3].copy()))
+            res.append(CylinderCycle(k, state.cylinders[c], al[w] + 360.0, float(fine.store_t[iaf[w] + i_tdc]),
+                                     th_f, pf[w], th_g, pg[w], fp[w:w + 3].copy()))
             continue
         if run0 is not None:
             runs.append((run0, pf[run0:w]))
             run0 = None
         aw, bw = al[w], al[w] + CYCLE_DEG
         shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
-        r = window_reason(c, aw, bw, badf[w], iaf[w], shift_f, fine.step_deg, vals[w:w + 3])
+        cyl = state.cylinders[c]
+        r = window_reason(cyl, aw, bw, badf[w], iaf[w], shift_f, fine.step_deg, vals[w:w + 3])
         if r is None:
-            r = window_reason(c, aw, bw, badg[w], iag[w], shift_g, grid.step_deg)
+            r = window_reason(cyl, aw, bw, badg[w], iag[w], shift_g, grid.step_deg)
         res.append(r)
     if run0 is not None:
         runs.append((run0, pf[run0:]))
@@ -136,7 +139,7 @@ def _advance(state: CyclesState, final: bool):
     knots = dict(state.knots)
     covered = _covered_to(state)
     data_end = state.fine.end * state.fine.step_deg + state.phase_deg
-    w = cfg.peg_half_width_deg
+    w = knot_reach_deg(state)
 
     def ready(need, start):
         return start < data_end if final else need <= covered
@@ -146,7 +149,7 @@ def _advance(state: CyclesState, final: bool):
     for c in range(n):
         ks = []
         k = next_k[c]
-        while ready(bdc_deg(state, c, k + 1) + w, CYCLE_DEG * k + cfg.firing_tdc_deg[c] - 360.0):
+        while ready(knot_deg(state, c, k + 1) + w, CYCLE_DEG * k + state.tdc_deg[c] - 360.0):
             ks.append(k)
             k += 1
         if ks:
@@ -160,13 +163,14 @@ def _advance(state: CyclesState, final: bool):
                 n_before.append(n_before[-1] + (not isinstance(r, str)))
             fine_runs.extend((base + n_before[i], rows) for i, rows in runs)
             next_k[c] = ks[-1] + 1
-    half = 0.5 * CYCLE_DEG / n
+    start = cycle_start_deg(cfg.firing_tdc_deg)
+    x0 = knot_local_deg(state)
     k = state.next_engine
     ks = []
     while True:
-        end = CYCLE_DEG * k + cfg.firing_tdc_deg[0] - half + CYCLE_DEG
-        need = max(bdc_deg(state, c, math.floor((end - (cfg.firing_tdc_deg[c] - 180.0))
-                                                  / CYCLE_DEG) + 1) for c in range(n)) + w
+        end = CYCLE_DEG * k + start + CYCLE_DEG
+        need = max(knot_deg(state, c, math.floor((end - (state.tdc_deg[c] + x0)) / CYCLE_DEG) + 1)
+                   for c in range(n)) + w
         if not ready(need, end - CYCLE_DEG):
             break
         ks.append(k)
@@ -175,10 +179,10 @@ def _advance(state: CyclesState, final: bool):
         for ke, r in zip(ks, engine_cycles(state, knots, ks)):
             (skipped.append(SkippedCycle(ke, 0, r)) if isinstance(r, str) else ecs.append(r))
     # drop data and knots no pending cycle can need
-    oldest = min([CYCLE_DEG * (next_k[c] - 1) + cfg.firing_tdc_deg[c] - 360.0 for c in range(n)]
-                 + [CYCLE_DEG * (k - 1) - half])
-    lo = oldest - 10.0 - state.phase_deg
-    knots = {key: v for key, v in knots.items() if bdc_deg(state, *key) >= oldest - 10.0}
+    oldest = min([CYCLE_DEG * (next_k[c] - 1) + state.tdc_deg[c] - 360.0 for c in range(n)]
+                 + [CYCLE_DEG * (k - 1) + start])
+    lo = oldest - max(10.0, w + 5.0) - state.phase_deg  # a knot's data reach w before it
+    knots = {key: v for key, v in knots.items() if knot_deg(state, *key) >= oldest - 10.0}
     state = evolve(state, knots=knots, next_k=tuple(next_k), next_engine=k,
                     fine=trim_before(state.fine, int(math.floor(lo / state.fine.step_deg))),
                     grid=trim_before(state.grid, int(math.floor(lo / state.grid.step_deg))))
@@ -188,13 +192,29 @@ def _advance(state: CyclesState, final: bool):
 def _start(state: CyclesState, phase: float) -> CyclesState:
     cfg, n = state.config, state.n_cylinders
     origin = state.fine.first * state.fine.step_deg + phase
-    half = 0.5 * CYCLE_DEG / n
+    start = cycle_start_deg(cfg.firing_tdc_deg)
     # the first cycles whose windows end after the first sample (reported if incomplete)
-    next_k = tuple(math.floor((origin - cfg.firing_tdc_deg[c] - 360.0) / CYCLE_DEG) + 1
+    next_k = tuple(math.floor((origin - state.tdc_deg[c] - 360.0) / CYCLE_DEG) + 1
                    for c in range(n))
-    next_engine = math.floor((origin - cfg.firing_tdc_deg[0] + half - CYCLE_DEG) / CYCLE_DEG) + 1
+    next_engine = math.floor((origin - start - CYCLE_DEG) / CYCLE_DEG) + 1
     return evolve(state, phase_deg=phase, origin_deg=origin, next_k=next_k,
                    next_engine=next_engine)
+
+
+def _resolve_pegging(state: CyclesState, n_channels: int) -> CyclesState:
+    """Check the traces' channel count; resolve ``pegging_method = "auto"``."""
+    n = state.n_cylinders
+    if n_channels not in (n, n + 1):
+        raise ValueError(f"pressure traces have {n_channels} channels, expected the {n} indicated cylinders "
+                         f"{list(state.cylinders)} (+ the manifold)")
+    has_manifold = n_channels == n + 1
+    method = state.pegging
+    if method == "auto":
+        return evolve(state, pegging="manifold" if has_manifold else "polytropic")
+    if method == "manifold" and not has_manifold:
+        raise ValueError("pegging_method 'manifold' needs the manifold pressure (p_man), which is not recorded; "
+                         "use 'polytropic' (a fit on compression) or 'fixed' (intake_bdc_bar at intake BDC)")
+    return state
 
 
 def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState, CyclesOut]:
@@ -223,9 +243,8 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
     for tr in pressure.grid:
         grid = put_trace(grid, tr)
     state = evolve(state, fine=fine, grid=grid)
-    if fine.length and fine.store.shape[0] != state.n_cylinders + 1:
-        raise ValueError(f"pressure traces have {fine.store.shape[0]} channels, expected "
-                         f"{state.n_cylinders} cylinders + manifold")
+    if fine.length:
+        state = _resolve_pegging(state, fine.store.shape[0])
     if not state.next_k:
         if fine.length == 0:
             return state, CyclesOut()

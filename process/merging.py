@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
-from ..conventions import CYCLE_DEG
+from ..conventions import CYCLE_DEG, cycle_start_deg
 from .cycle_store import EngineCycle
 from .pegging import knot_range, knot_span, peg_batch, window_reason
 
@@ -37,35 +37,40 @@ def _mod720(x):
 
 
 @numba.njit(cache=True)
-def _merge_owner(theta, base, tdc, half, p_cyl, owner, p_out):
-    """Owner (0-based) of each angle: the cylinder whose firing TDC is within ``half``
-    (local angle ``mod(theta - base - tdc + 360, 720) - 360`` in [-half, half)), and its
-    pressure. No owner -> cylinder 0 (as ``argmax`` of all-False)."""
+def _merge_owner(theta, base, tdc, p_cyl, owner, p_out):
+    """Owner (0-based column) of each angle: the indicated cylinder whose firing TDC is
+    nearest (local angle ``mod(theta - base - tdc + 360, 720) - 360`` smallest in magnitude;
+    of two equally near, the one before its firing TDC), and its pressure. With every
+    cylinder of an evenly firing engine indicated, each owns ``[-w/2, w/2)`` around its
+    firing TDC (w the firing interval)."""
     for j in range(theta.shape[0]):
         o = 0
+        best = 1.0e300
+        best_local = 0.0
         for c in range(tdc.shape[0]):
             local = _mod720((theta[j] - base) - tdc[c] + 360.0) - 360.0
-            if local >= -half and local < half:
+            a = abs(local)
+            if a < best or (a == best and local < best_local):
                 o = c
-                break
+                best = a
+                best_local = local
         owner[j] = o
         p_out[j] = p_cyl[j, o]
 
 
 @numba.njit(cache=True)
-def _merge_owner_rows(theta, base, tdc, half, p_cyl, owner, p_out):
+def _merge_owner_rows(theta, base, tdc, p_cyl, owner, p_out):
     """:func:`_merge_owner` of every row: ``theta`` (n_win, n), ``base`` (n_win,),
     ``p_cyl`` (n_win, n, n_cyl)."""
     for w in range(theta.shape[0]):
-        _merge_owner(theta[w], base[w], tdc, half, p_cyl[w], owner[w], p_out[w])
+        _merge_owner(theta[w], base[w], tdc, p_cyl[w], owner[w], p_out[w])
 
 
 def engine_cycles(state: CyclesState, knots: dict, ks: list):
     """Merged traces of engine cycles ``ks`` (consecutive): :class:`EngineCycle` or reason strings."""
     cfg, n, grid = state.config, state.n_cylinders, state.grid
     s = grid.step_deg
-    half = 0.5 * CYCLE_DEG / n
-    a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + (cfg.firing_tdc_deg[0] - half)
+    a = CYCLE_DEG * np.arange(ks[0], ks[-1] + 1) + cycle_start_deg(cfg.firing_tdc_deg)
     al = a.tolist()
     rows = int(round((al[0] + CYCLE_DEG - s) / s)) - int(round(al[0] / s)) + 1
     p_cyl = np.empty((len(ks), rows, n))
@@ -81,9 +86,9 @@ def engine_cycles(state: CyclesState, knots: dict, ks: list):
         knot_missing = (np.convolve(np.isnan(fp), np.ones(nkn), "valid") > 0).tolist()
         for w in range(len(ks)):
             if reasons[w] is None and (bad[w] != -1 or knot_missing[w]):
-                reasons[w] = window_reason(c, al[w], al[w] + CYCLE_DEG - s, bad[w], ia[w], shift, s,
+                reasons[w] = window_reason(state.cylinders[c], al[w], al[w] + CYCLE_DEG - s, bad[w], ia[w], shift, s,
                                             vals[w:w + nkn])
-    tdc = np.asarray(cfg.firing_tdc_deg, dtype=np.float64)
+    tdc = np.asarray(state.tdc_deg, dtype=np.float64)
     good = [w for w in range(len(ks)) if reasons[w] is None]
     if not good:
         return reasons
@@ -93,8 +98,8 @@ def engine_cycles(state: CyclesState, knots: dict, ks: list):
     sel = p_cyl[good] if len(good) < len(ks) else p_cyl
     owner = np.empty(theta.shape, np.int64)
     p = np.empty(theta.shape)
-    _merge_owner_rows(theta, base, tdc, half, sel, owner, p)
-    owner += 1
+    _merge_owner_rows(theta, base, tdc, sel, owner, p)
+    owner = np.asarray(state.cylinders, np.int64)[owner]
     res = list(reasons)
     for i, w in enumerate(good):
         r0 = ia[w] - grid.store_first

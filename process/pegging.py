@@ -17,6 +17,7 @@ import numba
 import numpy as np
 
 from ..conventions import CYCLE_DEG
+from ..engine import EngineGeometry
 from .cycle_store import GridBuffer, _column_mean
 
 if TYPE_CHECKING:
@@ -110,9 +111,27 @@ def _peg_windows(values, a_deg, step, shift, buf_first, buf_end, store_first, n,
                            out[w], index_f)
 
 
-def bdc_deg(state: CyclesState, c: int, k: int) -> float:
-    """Convention angle of the intake BDC of cylinder ``c`` (0-based) in cycle ``k``."""
-    return CYCLE_DEG * k + state.config.firing_tdc_deg[c] - 180.0
+def knot_local_deg(state: CyclesState) -> float:
+    """Local angle (deg) at which each cylinder cycle's offset is measured: intake BDC
+    (-180) for manifold and fixed pegging, the middle of the compression window for the
+    polytropic fit."""
+    if state.pegging == "polytropic":
+        a, b = state.config.polytropic_window_deg
+        return 0.5 * (a + b)
+    return -180.0
+
+
+def knot_reach_deg(state: CyclesState) -> float:
+    """How far (deg) a knot's data reach past its angle."""
+    if state.pegging == "polytropic":
+        a, b = state.config.polytropic_window_deg
+        return 0.5 * (b - a)
+    return state.config.peg_half_width_deg
+
+
+def knot_deg(state: CyclesState, c: int, k: int) -> float:
+    """Convention angle of the knot of pressure column ``c`` (0-based) in cycle ``k``."""
+    return CYCLE_DEG * k + state.tdc_deg[c] + knot_local_deg(state)
 
 
 @numba.njit(cache=True)
@@ -131,36 +150,163 @@ def _knot_means(man, cyl, b_deg, half_deg, step, buf_first, buf_end, store_first
         out[i] = mm - mc
 
 
+@numba.njit(cache=True)
+def _knot_fixed(cyl, b_deg, half_deg, step, buf_first, buf_end, store_first, p_bdc_bar, out):
+    """:func:`_knot_means` with the manifold mean replaced by the fixed ``p_bdc_bar``."""
+    for i in range(b_deg.shape[0]):
+        ia = int(np.rint((b_deg[i] - half_deg) / step))
+        ib = int(np.rint((b_deg[i] + half_deg) / step)) + 1
+        if ia < buf_first or ib > buf_end:
+            out[i] = np.nan
+            continue
+        out[i] = p_bdc_bar - _column_mean(cyl, ia - store_first, ib - store_first)
+
+
+@numba.njit(cache=True)
+def _polytropic_fit(p, x):
+    """Least squares ``p + dp = C x``: returns ``(dp, sum of squared residuals)``."""
+    m = p.shape[0]
+    xm = 0.0
+    pm = 0.0
+    for j in range(m):
+        xm += x[j]
+        pm += p[j]
+    xm /= m
+    pm /= m
+    sxx = 0.0
+    sxp = 0.0
+    spp = 0.0
+    for j in range(m):
+        dx = x[j] - xm
+        dy = p[j] - pm
+        sxx += dx * dx
+        sxp += dx * dy
+        spp += dy * dy
+    c = sxp / sxx
+    return c * xm - pm, spp - c * sxp
+
+
+@numba.njit(cache=True)
+def _power_into(v_rel, n, x):
+    for j in range(x.shape[0]):
+        x[j] = v_rel[j] ** -n
+
+
+#: Search range of a fitted polytropic exponent, and the golden-section steps (1e-10 wide at the end).
+N_FIT_RANGE = (1.05, 1.6)
+_GOLDEN_STEPS = 50
+
+
+@numba.njit(cache=True)
+def _knot_polytropic(cyl, ia, m, buf_first, buf_end, store_first, v_rel, n_fixed, n_lo, n_hi, out, n_out):
+    """Offset ``dp`` of each compression window by the polytropic fit ``p + dp = C V^-n``.
+
+    Window ``i`` is rows ``ia[i] .. ia[i] + m - 1`` of the trigger-frame grid; ``v_rel[i]``
+    (m,) the cylinder volume over the clearance volume at those rows. ``n_fixed > 0``: that
+    exponent; otherwise ``n`` minimises the residual over ``[n_lo, n_hi]`` (golden section).
+    ``out[i]`` NaN (and ``n_out[i]`` NaN) when the window is not inside ``[buf_first,
+    buf_end)`` or holds a NaN.
+    """
+    x = np.empty(m)
+    g = 0.6180339887498949
+    for i in range(ia.shape[0]):
+        a = ia[i]
+        if a < buf_first or a + m > buf_end:
+            out[i] = np.nan
+            n_out[i] = np.nan
+            continue
+        p = cyl[a - store_first:a - store_first + m]
+        hole = False
+        for j in range(m):
+            if p[j] != p[j]:
+                hole = True
+                break
+        if hole:
+            out[i] = np.nan
+            n_out[i] = np.nan
+            continue
+        v = v_rel[i]
+        if n_fixed > 0.0:
+            n = n_fixed
+        else:
+            lo, hi = n_lo, n_hi
+            c1, c2 = hi - g * (hi - lo), lo + g * (hi - lo)
+            _power_into(v, c1, x)
+            f1 = _polytropic_fit(p, x)[1]
+            _power_into(v, c2, x)
+            f2 = _polytropic_fit(p, x)[1]
+            for _ in range(_GOLDEN_STEPS):
+                if f1 < f2:
+                    hi, c2, f2 = c2, c1, f1
+                    c1 = hi - g * (hi - lo)
+                    _power_into(v, c1, x)
+                    f1 = _polytropic_fit(p, x)[1]
+                else:
+                    lo, c1, f1 = c1, c2, f2
+                    c2 = lo + g * (hi - lo)
+                    _power_into(v, c2, x)
+                    f2 = _polytropic_fit(p, x)[1]
+            n = 0.5 * (lo + hi)
+        _power_into(v, n, x)
+        out[i] = _polytropic_fit(p, x)[0]
+        n_out[i] = n
+
+
+def _polytropic_knots(state: CyclesState, c: int, ks) -> tuple:
+    """Offsets and exponents of the compression windows of column ``c`` in cycles ``ks``."""
+    cfg, buf = state.config, state.fine
+    s = buf.step_deg
+    a_loc, b_loc = cfg.polytropic_window_deg
+    tdc = np.array([CYCLE_DEG * k + state.tdc_deg[c] for k in ks])
+    ia = np.rint((tdc + a_loc - state.phase_deg) / s).astype(np.int64)
+    m = int(round((b_loc - a_loc) / s)) + 1
+    local = (ia[:, None] + np.arange(m)[None, :]) * s + state.phase_deg - tdc[:, None]
+    geo = cfg.geometry if cfg.geometry is not None else EngineGeometry()
+    v_rel = geo.cylinder_volume_m3(local) / geo.clearance_volume_m3
+    vals, n_out = np.empty(len(ks)), np.empty(len(ks))
+    n_fixed = cfg.polytropic_n if cfg.polytropic_n is not None else 0.0
+    _knot_polytropic(buf.store[c], ia, m, buf.first, buf.first + buf.length, buf.store_first, v_rel, n_fixed,
+                     N_FIT_RANGE[0], N_FIT_RANGE[1], vals, n_out)
+    return vals, n_out
+
+
 def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
     """Compute the knots (c, k) for ``ks`` (one kernel call) and cache them in ``knots``."""
-    buf = state.fine
-    b = np.array([bdc_deg(state, c, k) for k in ks]) - state.phase_deg  # trigger frame
+    buf, cfg = state.fine, state.config
+    b = np.array([knot_deg(state, c, k) for k in ks]) - state.phase_deg  # trigger frame
     vals = np.empty(len(ks))
-    _knot_means(buf.store[state.n_cylinders], buf.store[c], b, state.config.peg_half_width_deg, buf.step_deg,
-                buf.first, buf.first + buf.length, buf.store_first, vals)
+    where = "intake BDC"
+    if state.pegging == "manifold":
+        _knot_means(buf.store[state.n_cylinders], buf.store[c], b, cfg.peg_half_width_deg, buf.step_deg,
+                    buf.first, buf.first + buf.length, buf.store_first, vals)
+    elif state.pegging == "fixed":
+        _knot_fixed(buf.store[c], b, cfg.peg_half_width_deg, buf.step_deg, buf.first, buf.first + buf.length,
+                    buf.store_first, float(cfg.intake_bdc_bar), vals)
+    else:
+        vals = _polytropic_knots(state, c, ks)[0]
+        where = "the compression window"
+    cyl = state.cylinders[c]
     for k, bk, v in zip(ks, b.tolist(), vals.tolist()):
         knots[(c, k)] = (v if v == v else
-                         f"intake BDC of cylinder {c + 1} at {bk + state.phase_deg:.1f} deg is not covered")
+                         f"{where} of cylinder {cyl} at {bk + state.phase_deg:.1f} deg is not covered")
 
 
 def knot_range(state: CyclesState, knots: dict, c: int, k_lo: int, k_hi: int):
-    """Intake-BDC knots ``k_lo .. k_hi`` of cylinder ``c``: angles ``xp`` (convention
-    frame), offsets ``fp`` (NaN where not covered) and the values or reason strings."""
-    tdc_c = state.config.firing_tdc_deg[c]
+    """Knots ``k_lo .. k_hi`` of column ``c``: angles ``xp`` (convention frame), offsets
+    ``fp`` (NaN where not covered) and the values or reason strings."""
     missing = [k for k in range(k_lo, k_hi + 1) if (c, k) not in knots]
     if missing:
         _knots_into(state, knots, c, missing)
     vals = [knots[(c, k)] for k in range(k_lo, k_hi + 1)]
     fp = np.array([np.nan if v.__class__ is str else v for v in vals])
-    xp = CYCLE_DEG * np.arange(k_lo, k_hi + 1) + (tdc_c - 180.0)  # = bdc_deg
+    xp = CYCLE_DEG * np.arange(k_lo, k_hi + 1) + (state.tdc_deg[c] + knot_local_deg(state))  # = knot_deg
     return xp, fp, vals
 
 
 def knot_span(state: CyclesState, c: int, a_deg: float, b_deg: float) -> tuple:
-    """First and last knot index (cycle k of the intake BDC) pegging cylinder ``c`` over a..b deg."""
-    tdc_c = state.config.firing_tdc_deg[c]
-    return (math.floor((a_deg - (tdc_c - 180.0)) / CYCLE_DEG),
-            math.floor((b_deg - (tdc_c - 180.0)) / CYCLE_DEG) + 1)
+    """First and last knot index (cycle k of the knot) pegging column ``c`` over a..b deg."""
+    x0 = state.tdc_deg[c] + knot_local_deg(state)
+    return (math.floor((a_deg - x0) / CYCLE_DEG), math.floor((b_deg - x0) / CYCLE_DEG) + 1)
 
 
 def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: list, n_rows: int, xp, fp, kidx, nkn: int,
@@ -183,14 +329,14 @@ def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: list, n_rows: 
     return p, ia.tolist(), bad.tolist()
 
 
-def window_reason(c: int, a_deg: float, b_deg: float, bad: int, ia: int, shift: int, step: float,
+def window_reason(cylinder: int, a_deg: float, b_deg: float, bad: int, ia: int, shift: int, step: float,
                    knot_vals=()):
     """Why a pegged window is unusable (``None`` if it is fine), in the order: outside,
     hole, knot not covered."""
     if bad == -2:
-        return f"cylinder {c + 1} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
+        return f"cylinder {cylinder} at {a_deg:.1f}..{b_deg:.1f} deg is outside the recorded range"
     if bad >= 0:
-        return f"cylinder {c + 1} at {(ia + bad + shift) * step:.1f} deg is not covered (flagged revolution)"
+        return f"cylinder {cylinder} at {(ia + bad + shift) * step:.1f} deg is not covered (flagged revolution)"
     for v in knot_vals:
         if v.__class__ is str:
             return v

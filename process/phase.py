@@ -3,7 +3,8 @@ cylinder 1 in the trigger frame is its firing TDC.
 
 For both hypotheses (convention angle = trigger angle + 0 or + 360) the mean relative
 pressure of every cylinder over 5..35 deg after its supposed firing TDC is compared with
-the same window 360 deg later (gas exchange); the sum over cylinders decides. It needs
+the same window 360 deg later (gas exchange); the sum over the indicated cylinders
+decides (one indicated cylinder is enough). It needs
 the first ~750 deg; a contrast below ``min_contrast_bar`` is an error (motored or dead
 channels), never a guess.
 """
@@ -36,7 +37,7 @@ def _window_mean(buf: GridBuffer, col: int, a_deg: float, b_deg: float):
 def detect_phase(state: CyclesState):
     """(phase_deg, None) when decided, (None, None) while waiting; raises if ambiguous."""
     cfg, buf = state.config, state.fine
-    tdc = cfg.firing_tdc_deg
+    tdc = state.tdc_deg  # of the indicated cylinders
     start = buf.first * buf.step_deg
     for j in range(int(start // CYCLE_DEG), int(start // CYCLE_DEG) + 4):
         diffs, need = [], 0.0
