@@ -128,18 +128,18 @@ def peak_refined(windows, local_deg):
 
 
 def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                 firing_tdc_deg=FIRING_TDC_DEG) -> CycleErrors:
+                 firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0) -> CycleErrors:
     """Errors of a reconstruction per cycle and cylinder (Pmax, angle of Pmax, MSE).
 
     Parameters
     ----------
     p_pred_bar, p_meas_bar : array_like, shape (n_cycles, samples_per_cycle)
         Reconstructed and measured merged pressure, bar.
-    theta0_deg, step_deg, firing_tdc_deg
-        Grid and engine, see :func:`split_cylinders`.
+    theta0_deg, step_deg, firing_tdc_deg, window_deg
+        Grid, engine (the cylinders to score) and window, see :func:`split_cylinders`.
     """
-    wp, local = split_cylinders(p_pred_bar, theta0_deg, step_deg, firing_tdc_deg)
-    wm, _ = split_cylinders(p_meas_bar, theta0_deg, step_deg, firing_tdc_deg)
+    wp, local = split_cylinders(p_pred_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
+    wm, _ = split_cylinders(p_meas_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
     pp, tp = peak_refined(wp, local)
     pm, tm = peak_refined(wm, local)
     sel = (local >= MSE_WINDOW_DEG[0]) & (local <= MSE_WINDOW_DEG[1])

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..conventions import CYCLE_DEG, CYCLE_START_DEG, FIRING_TDC_DEG
+from ..conventions import CYCLE_DEG
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
 from .evaluate import cycle_errors
@@ -23,7 +23,8 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
     Yields ``(topic, block)``; the measured merged trace is written beside it.
     """
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
-    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg,
+                     firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
     nan = float("nan")
     for i, k in enumerate(cs.cycles):
         t0 = float(cs.time_s[i])
@@ -31,9 +32,9 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
         yield PREDICTED_MERGED_TOPIC, B.MergedPressure(int(k), theta0, cs.step_deg, pred[i].astype(np.float64), t0)
         yield "/derived/merged", B.MergedPressure(int(k), theta0, cs.step_deg, cs.merged_bar[i], t0)
         for c in range(m.pmax_pred_bar.shape[1]):
-            tdc = CYCLE_DEG * round((theta0 - CYCLE_START_DEG) / CYCLE_DEG) + FIRING_TDC_DEG[c]
+            tdc = CYCLE_DEG * int(k) + cs.firing_tdc_deg[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
-                int(k), c + 1, tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
+                int(k), cs.cylinders[c], tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
                 nan, nan, nan, nan, nan, nan, t0, method)
 
 
@@ -75,7 +76,8 @@ def reconstruction_arrays(bundle, cs, method: str = "RAGD", index=None) -> dict:
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))[sel]
     target = cs.merged_bar[sel]
-    m = cycle_errors(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    m = cycle_errors(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg,
+                     firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
     return {"theta_deg": cs.theta_deg[0] - 720.0 * cs.cycles[0], "target_bar": target, "predicted_bar": pred,
             "pmax_err_pct": np.nanmean(m.pmax_err_pct, axis=1), "angle_err_deg": np.nanmean(m.theta_err_deg, axis=1),
             "cycles": cs.cycles[sel]}

@@ -48,6 +48,8 @@ def input_arrays(cs, names) -> np.ndarray:
 def cycle_theta0_deg(cs) -> float:
     """Angle of sample 0 of each cycle relative to its cycle (e.g. -120 deg)."""
     a = float(cs.theta_deg[0, 0])
+    if len(cs.cycles):  # the window of engine cycle k starts 720 k after that of cycle 0
+        return a - 720.0 * float(cs.cycles[0])
     return a - 720.0 * round((a + 360.0) / 720.0 - 0.5)
 
 
@@ -169,7 +171,8 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
     preds = predictions(bundle, cs)
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     theta0 = cycle_theta0_deg(cs)
-    per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg)
+    per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg,
+                                    firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
                  for m, p in preds.items()}
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 

@@ -2,8 +2,10 @@
 
 A :class:`CycleSet` holds, for every complete engine cycle, the kinematics and the
 pressures on the same crank-angle window (convention frame, from the firing TDC of
-cylinder 1 minus half a firing interval: -120 .. 600 deg for three cylinders), so that
-cycle ``i`` of every array lines up sample for sample.
+cylinder 1 minus half a firing interval, :func:`crankpress.conventions.cycle_start_deg`:
+-120 .. 600 deg for three cylinders, -90 .. 630 for four), so that cycle ``i`` of every
+array lines up sample for sample. Pressures and metrics have one column per *indicated*
+cylinder (:attr:`CycleSet.cylinders`); cylinders without a pressure channel are absent.
 """
 
 from __future__ import annotations
@@ -31,12 +33,15 @@ class CycleSet:
     omega_rad_s, alpha_rad_s2 : ndarray (n, N)
         Calibrated, order-filtered crank speed and acceleration.
     merged_bar : ndarray (n, N)
-        The merged pressure trace (the firing cylinder around each firing TDC).
-    pressure_bar : ndarray (n, N, n_cylinders)
-        Pegged absolute pressure of every cylinder.
-    metrics : dict of str -> ndarray (n, n_cylinders)
+        The merged pressure trace: at each angle the indicated cylinder whose firing TDC is
+        nearest (with every cylinder indicated, the firing cylinder around each firing TDC).
+    pressure_bar : ndarray (n, N, n_indicated)
+        Pegged absolute pressure of every indicated cylinder (columns: :attr:`cylinders`).
+    metrics : dict of str -> ndarray (n, n_indicated)
         Per-cycle figures (``pmax_bar``, ``theta_pmax_deg``, ``imep_net_bar`` ...), NaN
         where a cylinder's cycle was skipped.
+    cylinders : tuple of int
+        Engine cylinder (1-based) of each pressure / metrics column.
     dropped : tuple of (cycle, reason)
         Cycles left out and why.
     time_s : ndarray (n,)
@@ -55,6 +60,29 @@ class CycleSet:
     dropped: tuple = ()
     metadata: dict = field(default_factory=dict)
     time_s: np.ndarray | None = None  # (n,) time of each cycle's first sample, s since the trigger
+    cylinders: tuple = ()
+
+    def __post_init__(self):
+        if not self.cylinders:  # older files: every cylinder
+            object.__setattr__(self, "cylinders", tuple(range(1, self.pressure_bar.shape[-1] + 1)))
+
+    @property
+    def engine_firing_tdc_deg(self) -> tuple:
+        """Firing TDC of every cylinder of the engine, deg (from the metadata)."""
+        from .pipeline import PipelineConfig
+
+        return tuple(PipelineConfig.from_metadata(self.metadata, with_pressure=False).geometry.firing_tdc_deg)
+
+    @property
+    def firing_tdc_deg(self) -> tuple:
+        """Firing TDC of each indicated cylinder (the columns), deg."""
+        tdc = self.engine_firing_tdc_deg
+        return tuple(tdc[c - 1] for c in self.cylinders)
+
+    @property
+    def owner_window_deg(self) -> float:
+        """Width of each cylinder's window of the merged trace with every cylinder indicated, deg."""
+        return 720.0 / len(self.engine_firing_tdc_deg)
 
     def __len__(self) -> int:
         return int(self.cycles.shape[0])
@@ -68,7 +96,11 @@ class CycleSet:
         from .pipeline import PipelineConfig
         from .synthesis import inertia_from_metadata, synthesised_acceleration_rad_s2
 
-        geo = PipelineConfig.from_metadata(self.metadata).geometry
+        geo = PipelineConfig.from_metadata(self.metadata, with_pressure=False).geometry
+        if tuple(self.cylinders) != tuple(range(1, geo.n_cylinders + 1)):
+            raise ValueError(f"the synthesised acceleration needs the pressure of every cylinder 1..{geo.n_cylinders}; "
+                             f"this recording indicates cylinders {list(self.cylinders)} only: use the measured "
+                             f"acceleration (inputs alpha, omega) instead")
         inertia = inertia_kg_m2 or inertia_from_metadata(self.metadata)
         return np.stack([synthesised_acceleration_rad_s2(self.theta_deg[i], self.pressure_bar[i], geo, inertia)
                          for i in range(len(self))]) if len(self) else np.zeros((0, self.theta_deg.shape[1]))
@@ -91,6 +123,8 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
     first = next(iter(merged.values()))
     step, n = first.step_deg, first.pressure_bar.shape[0]
     n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
+    cylinders = _indicated((metadata or {}).get("provenance", {}).get("indicated_cylinders"), metric_rows, n_cyl)
+    column = {c: i for i, c in enumerate(cylinders)}
     # kinematics into one array indexed by convention-frame grid index
     if kin:
         idx = np.concatenate([np.round(((b.first_index + np.arange(len(b))) * b.step_deg + b.frame_offset_deg)
@@ -121,7 +155,7 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
     for i, (k, *_rest) in enumerate(rows):
         for c, mb in metric_rows.get(k, {}).items():
             for f in METRIC_FIELDS:
-                metrics[f][i, c - 1] = getattr(mb, f)
+                metrics[f][i, column[c]] = getattr(mb, f)
     if not rows:
         raise ValueError(f"no complete cycles: {len(dropped)} dropped, e.g. {dropped[:1]}")
     return CycleSet(
@@ -135,7 +169,21 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
         dropped=tuple(dropped),
         metadata=dict(metadata or {}),
         time_s=np.array([r[6] for r in rows]),
+        cylinders=cylinders,
     )
+
+
+def _indicated(recorded, metric_rows: dict, n_cyl: int) -> tuple:
+    """Engine cylinders of the pressure columns: the provenance's ``indicated_cylinders``,
+    else the cylinders of the metrics when they are as many as the columns, else 1..n."""
+    if recorded:
+        cyl = tuple(int(c) for c in recorded)
+        if len(cyl) != n_cyl:
+            raise ValueError(f"provenance.indicated_cylinders {list(cyl)} does not match the {n_cyl} pressure "
+                             f"columns of /derived/pressure")
+        return cyl
+    seen = sorted({c for row in metric_rows.values() for c in row})
+    return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
 def load_cycles(path) -> CycleSet:

@@ -36,6 +36,24 @@ def sha256_of(path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def pressure_provenance(config: PipelineConfig) -> dict:
+    """``indicated_cylinders`` (1-based, the columns of ``/derived/pressure``) and ``pegging``
+    (the method and its settings) of the encoder path, for a derived file's provenance."""
+    cyc = config.cycles_config()
+    method = cyc.pegging_method
+    peg: dict = {"method": method}
+    if method == "manifold":
+        peg.update(channel="p_man", half_width_deg=cyc.peg_half_width_deg)
+    elif method == "fixed":
+        peg.update(intake_bdc_bar=cyc.intake_bdc_bar, half_width_deg=cyc.peg_half_width_deg)
+    elif method == "polytropic":
+        peg.update(polytropic_n=cyc.polytropic_n if cyc.polytropic_n is not None else "fitted",
+                   window_deg=list(cyc.polytropic_window_deg))
+    else:
+        peg["detail"] = "manifold if p_man is recorded, else polytropic (decided by the data)"
+    return {"indicated_cylinders": list(cyc.indicated), "pegging": peg}
+
+
 def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_name: str,
                      source_sha256: str | None = None) -> tuple[dict, list]:
     """Metadata and attachments of a derived recording.
@@ -65,6 +83,8 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
     else:
         prov["source_sha256"] = source_sha256
     prov[_CALIBRATION_KEY[kind]] = cal.source if cal is not None else _NO_CALIBRATION[kind]
+    if kind == "encoder" and config.with_pressure:
+        prov.update(pressure_provenance(config))
     if source_sha256 is not None:
         prov.update({"step_deg": config.step_deg} if kind == "encoder" else {"frame": WHEEL_FRAME})
         prov["crankpress"] = __version__

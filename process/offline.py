@@ -20,8 +20,8 @@ from ..recording import blocks as B
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .coalesce import coalesce
-from .derived import write_derived
-from .pipeline import PipelineConfig, recording_kind, run
+from .derived import pressure_provenance, write_derived
+from .pipeline import PipelineConfig, PressureChannelError, recording_kind, run
 
 RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"]
 #: Offline processing merges raw blocks into runs of about this many seconds.
@@ -40,6 +40,7 @@ class ProcessSummary:
     wall_s: float = 0.0
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
+    pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
 
     def add(self, d) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
@@ -73,8 +74,16 @@ def _with_progress(blocks, bar):
     bar.update(bar.total - shown)
 
 
+def _first_analog_channels(rec):
+    """Channel names of the first raw analogue block, or None without one."""
+    for _, _, b in rec.iter_messages(["/raw/adc"]):
+        return [ch.name for ch in b.channels]
+    return None
+
+
 def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
-                      progress: bool = True, listeners=()) -> ProcessSummary:
+                      progress: bool = True, listeners=(), pegging_method: str = "auto",
+                      **pipeline_options) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -97,6 +106,11 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         Show a progress bar.
     listeners : sequence of callables
         Each gets every derived block too (e.g. a viewer).
+    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+        :attr:`PipelineConfig.pegging_method`; the method used is in the summary and in the
+        derived file's provenance.
+    **pipeline_options
+        Further :class:`PipelineConfig` fields (``polytropic_n``, ``intake_bdc_bar``).
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
@@ -107,10 +121,17 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     except ValueError as e:
         raise ValueError(f"{src}: {e}") from None
     raw = _raw_topics(src, topics, kind)
-    config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg)
+    channels = _first_analog_channels(rec) if kind == "encoder" else None
+    try:
+        config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg,
+                                              pegging_method=pegging_method, channels=channels, **pipeline_options)
+    except PressureChannelError as e:
+        raise PressureChannelError(f"{src}: {e}") from None
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
+    if kind == "encoder" and channels is not None:
+        summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
     bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]")
@@ -132,6 +153,15 @@ def format_summary(s: ProcessSummary) -> str:
              f"  {s.data_s:.1f} s of data in {s.wall_s:.1f} s ({s.data_s / max(s.wall_s, 1e-9):.0f}x real time)"]
     for name, count in sorted(s.counts.items()):
         lines.append(f"  {name:<18} {count:>7}")
+    if s.pressure:
+        peg = s.pressure["pegging"]
+        how = {"manifold": "two-BDC on the manifold pressure p_man",
+               "polytropic": f"polytropic fit on compression (n = {peg.get('polytropic_n')}, "
+                             f"{peg.get('window_deg', ['?', '?'])[0]:g}..{peg.get('window_deg', ['?', '?'])[1]:g} deg)",
+               "fixed": f"fixed {peg.get('intake_bdc_bar')} bar at intake BDC"}.get(peg["method"], peg["method"])
+        cyl = s.pressure["indicated_cylinders"]
+        lines.append(f"  cylinders indicated: {', '.join(map(str, cyl))} of {s.pressure['n_cylinders']}; "
+                     f"pegging: {how}")
     if s.pmax_bar:
         p, imep = np.array(s.pmax_bar), np.array(s.imep_net_bar)
         lines.append(f"  Pmax {p.mean():.2f} bar (COV {100 * p.std() / p.mean():.1f} %), "

@@ -25,13 +25,15 @@ gap of the first synchronised revolution).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ..engine import EngineGeometry
 from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
+from .cycle_store import PEGGING_METHODS
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import EdgeState, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
@@ -44,6 +46,30 @@ from .tooth_calibration import ToothCalibration
 
 #: Values of :attr:`PipelineConfig.kind`.
 KINDS = ("encoder", "teeth")
+#: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
+CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
+#: The manifold pressure channel (absolute bar), needed by two-BDC pegging only.
+MANIFOLD_CHANNEL = "p_man"
+
+
+class PressureChannelError(ValueError):
+    """The recording's pressure channels do not fit the engine or the pegging method."""
+
+
+def analog_channel_names(metadata: dict):
+    """Analogue channel names (roles) of a recording's ``sensors.adc`` metadata, or None.
+
+    Takes the simulator's / recorder's form (``{"channels": [{"name": ...}, ...]}``) and
+    the importers' (``{role: {...}, ...}``).
+    """
+    adc = metadata.get("sensors", {}).get("adc")
+    if not isinstance(adc, dict):
+        return None
+    chans = adc.get("channels")
+    if isinstance(chans, list):
+        return [c["name"] for c in chans if isinstance(c, dict) and "name" in c]
+    names = [k for k in adc if CYLINDER_CHANNEL.match(k) or k == MANIFOLD_CHANNEL]
+    return names or None
 
 
 def recording_kind(topics) -> str:
@@ -81,6 +107,16 @@ class PipelineConfig:
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
         Crank-angle grid step of the encoder path, deg.
+    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+        How the piezo channels are pegged (:class:`~crankpress.process.cycles.CyclesConfig`):
+        "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit.
+    polytropic_n : float or None
+        Exponent of the polytropic fit (None = fitted per cycle).
+    intake_bdc_bar : float
+        Absolute pressure at intake BDC of ``pegging_method = "fixed"``, bar.
+
+    ``pressure`` and ``cycles``, when given, are used as they are; otherwise they follow
+    the engine, the options above and (:meth:`with_channels`) the recorded channels.
     """
 
     kind: str = "encoder"
@@ -91,19 +127,74 @@ class PipelineConfig:
     cycles: CyclesConfig | None = None
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
+    pegging_method: str = "auto"
+    polytropic_n: float | None = 1.32
+    intake_bdc_bar: float = 1.0
 
     @classmethod
-    def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
-        """Config with the engine geometry of a recording's ``engine`` metadata section."""
+    def from_metadata(cls, metadata: dict, *, channels=None, **kwargs) -> PipelineConfig:
+        """Config with the engine geometry of a recording's ``engine`` metadata section and
+        its pressure channels (``channels``, else those of ``sensors.adc``, see
+        :meth:`with_channels`)."""
         eng = metadata.get("engine", {})
         names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
         geo = EngineGeometry(**{k: eng[k] for k in names if k in eng},
                              **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
-        return cls(geometry=geo, **kwargs)
+        cfg = cls(geometry=geo, **kwargs)
+        channels = channels if channels is not None else analog_channel_names(metadata)
+        if channels is not None and cfg.kind == "encoder" and cfg.with_pressure:
+            cfg = cfg.with_channels(channels)
+        return cfg
+
+    def with_channels(self, channels) -> PipelineConfig:
+        """This config with the pressure and cycle settings for the recorded analogue
+        ``channels``: every ``p_cyl<N>`` in cylinder order (the indicated cylinders, any
+        subset of the engine's), ``p_man`` if present, and the pegging method resolved
+        ("auto" -> "manifold" with ``p_man``, else "polytropic").
+
+        Raises
+        ------
+        PressureChannelError
+            No ``p_cyl<N>``, a cylinder the engine does not have, or ``pegging_method =
+            "manifold"`` without ``p_man``.
+        """
+        names = list(channels)
+        n = self.geometry.n_cylinders
+        found = sorted((int(m.group(1)), name) for name in names if (m := CYLINDER_CHANNEL.match(name)))
+        if not found:
+            raise PressureChannelError(f"no cylinder pressure channel among {names}: expected p_cyl<N> "
+                                       f"(N = 1..{n}), e.g. p_cyl1")
+        extra = [name for c, name in found if c > n]
+        if extra:
+            raise PressureChannelError(f"channel {extra[0]}: the engine has {n} cylinders (p_cyl1..p_cyl{n}); "
+                                       f"give the engine's cylinder count or rename the channel")
+        has_man = MANIFOLD_CHANNEL in names
+        method = self.pegging_method
+        if method == "auto":
+            method = "manifold" if has_man else "polytropic"
+        elif method == "manifold" and not has_man:
+            raise PressureChannelError(f"--pegging manifold needs the manifold pressure channel {MANIFOLD_CHANNEL}, "
+                                       f"which is not recorded (channels: {names}); use polytropic or fixed")
+        pressure = replace(self.pressure or PressureConfig(grid_step_deg=self.step_deg),
+                           cylinder_channels=tuple(name for _, name in found),
+                           manifold_channel=MANIFOLD_CHANNEL if method == "manifold" else None)
+        cycles = replace(self.cycles_config(), cylinders=tuple(c for c, _ in found), pegging_method=method)
+        return replace(self, pressure=pressure, cycles=cycles, pegging_method=method)
+
+    def cycles_config(self) -> CyclesConfig:
+        """The cycle stage's settings: ``cycles`` if given, else from the engine and the pegging options."""
+        if self.cycles is not None:
+            return self.cycles
+        return CyclesConfig(firing_tdc_deg=tuple(self.geometry.firing_tdc_deg), pegging_method=self.pegging_method,
+                            polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
+                            geometry=self.geometry)
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        if self.pegging_method not in PEGGING_METHODS:
+            raise ValueError(f"pegging method must be one of {', '.join(PEGGING_METHODS)}, "
+                             f"got {self.pegging_method!r}")
 
 
 @dataclass(frozen=True)
@@ -129,7 +220,7 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     pressure = cycles = None
     if cfg.with_pressure:
         pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
-        cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=tuple(cfg.geometry.firing_tdc_deg))
+        cyc_cfg = cfg.cycles_config()
         pressure = pressure_init(cfg.calibration, pcfg, timebase_hz)
         cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
     return PipelineState(cfg, EdgeState(), RevolutionState(ppr=ppr), kin, pressure, cycles)

@@ -75,8 +75,9 @@ class PressureConfig:
     ----------
     cylinder_channels : tuple of str
         Piezo channels, cylinder 1 first (relative bar).
-    manifold_channel : str
-        Absolute manifold pressure channel (bar).
+    manifold_channel : str or None
+        Absolute manifold pressure channel (bar); None = not recorded (the cycle stage then
+        pegs without it, :mod:`.pegging`).
     fine_step_deg : float
         Step of the unfiltered fine grid, deg; must divide ``grid_step_deg`` and 180.
     grid_step_deg : float
@@ -94,7 +95,7 @@ class PressureConfig:
     """
 
     cylinder_channels: tuple = ("p_cyl1", "p_cyl2", "p_cyl3")
-    manifold_channel: str = "p_man"
+    manifold_channel: str | None = "p_man"
     fine_step_deg: float = 0.1
     grid_step_deg: float = 1.0
     grid_cutoff: float = 0.8
@@ -112,6 +113,8 @@ class PressureConfig:
             raise ValueError(f"fine_step_deg {self.fine_step_deg} must divide 180 deg")
         if not 0.0 < self.grid_cutoff <= 1.0:
             raise ValueError(f"grid_cutoff must lie in (0, 1], got {self.grid_cutoff}")
+        if not self.cylinder_channels:
+            raise ValueError("cylinder_channels is empty: at least one cylinder pressure channel (p_cyl<N>) is needed")
 
     @property
     def ratio(self) -> int:
@@ -120,8 +123,8 @@ class PressureConfig:
 
     @property
     def channels(self) -> tuple:
-        """All channels in output column order: cylinders, then the manifold."""
-        return tuple(self.cylinder_channels) + (self.manifold_channel,)
+        """All channels in output column order: cylinders, then the manifold (if any)."""
+        return tuple(self.cylinder_channels) + ((self.manifold_channel,) if self.manifold_channel else ())
 
 
 def grid_fir(cfg: PressureConfig) -> np.ndarray:

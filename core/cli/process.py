@@ -95,6 +95,10 @@ def add_process(sub) -> None:
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
+    p.add_argument("--pegging", choices=("auto", "manifold", "polytropic", "fixed"), default="auto",
+                   help="how the piezo pressure is pegged: two-BDC on the manifold pressure p_man, a polytropic "
+                        "fit on compression, or a fixed pressure at intake BDC; auto (default) = manifold when "
+                        "p_man is recorded, else polytropic")
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
@@ -136,7 +140,7 @@ def run_process(args) -> int:
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet,
+                                progress=not args.quiet, pegging_method=args.pegging,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()
