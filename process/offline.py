@@ -147,6 +147,23 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     return summary
 
 
+def describe_pressure(pressure: dict) -> str:
+    """One line on the indicated cylinders and the pegging method (of :func:`pressure_provenance`)."""
+    peg = pressure["pegging"]
+    method = peg["method"]
+    if method == "manifold":
+        how = "two-BDC on the manifold pressure p_man"
+    elif method == "polytropic":
+        a, b = peg["window_deg"]
+        how = f"polytropic fit on compression (n = {peg['polytropic_n']}, {a:g}..{b:g} deg)"
+    elif method == "fixed":
+        how = f"fixed {peg['intake_bdc_bar']:g} bar at intake BDC"
+    else:
+        how = method
+    cyl = ", ".join(map(str, pressure["indicated_cylinders"]))
+    return f"cylinders indicated: {cyl} of {pressure['n_cylinders']}; pegging: {how}"
+
+
 def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
     lines = [f"wrote {s.path}",
@@ -154,14 +171,7 @@ def format_summary(s: ProcessSummary) -> str:
     for name, count in sorted(s.counts.items()):
         lines.append(f"  {name:<18} {count:>7}")
     if s.pressure:
-        peg = s.pressure["pegging"]
-        how = {"manifold": "two-BDC on the manifold pressure p_man",
-               "polytropic": f"polytropic fit on compression (n = {peg.get('polytropic_n')}, "
-                             f"{peg.get('window_deg', ['?', '?'])[0]:g}..{peg.get('window_deg', ['?', '?'])[1]:g} deg)",
-               "fixed": f"fixed {peg.get('intake_bdc_bar')} bar at intake BDC"}.get(peg["method"], peg["method"])
-        cyl = s.pressure["indicated_cylinders"]
-        lines.append(f"  cylinders indicated: {', '.join(map(str, cyl))} of {s.pressure['n_cylinders']}; "
-                     f"pegging: {how}")
+        lines.append("  " + describe_pressure(s.pressure))
     if s.pmax_bar:
         p, imep = np.array(s.pmax_bar), np.array(s.imep_net_bar)
         lines.append(f"  Pmax {p.mean():.2f} bar (COV {100 * p.std() / p.mean():.1f} %), "

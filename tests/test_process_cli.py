@@ -44,8 +44,11 @@ def test_derived_metadata_of_the_three_writers():
     meta, att = derived_metadata(PipelineConfig(calibration=enc, step_deg=0.5), source_metadata=src,
                                  source_name="run.mcap", source_sha256="ab" * 32)
     assert list(meta) == ["source", "engine", "sensors", "test_point", "simulator", "seed", "provenance"]
+    auto = {"indicated_cylinders": [1, 2, 3],  # the pressure part: cylinders and pegging
+            "pegging": {"method": "auto",
+                        "detail": "manifold if p_man is recorded, else polytropic (decided by the data)"}}
     assert meta["provenance"] == {"source_recording": "run.mcap", "source_sha256": "ab" * 32,
-                                  "encoder_calibration": enc.source, "step_deg": 0.5, "crankpress": __version__}
+                                  "encoder_calibration": enc.source, "step_deg": 0.5, "crankpress": __version__, **auto}
     assert [a[0] for a in att] == ["encoder.json"] and json.loads(att[0][2])["mark_deg"][1] == 1.0
     meta, att = derived_metadata(PipelineConfig(kind="teeth"), source_metadata=src, source_name="v.mcap",
                                  source_sha256="cd" * 32)
@@ -58,7 +61,12 @@ def test_derived_metadata_of_the_three_writers():
     assert [a[0] for a in att] == ["teeth.json"]
     meta, att = derived_metadata(PipelineConfig(), source_metadata=src, source_name="live.mcap")
     assert meta["provenance"] == {"source_recording": "live.mcap", "live": True,
-                                  "encoder_calibration": "none (nominal 1 deg marks)"}
+                                  "encoder_calibration": "none (nominal 1 deg marks)", **auto}
+    meta, _ = derived_metadata(PipelineConfig().with_channels(["p_cyl3", "p_cyl1"]), source_metadata=src,
+                               source_name="live.mcap")
+    assert meta["provenance"]["indicated_cylinders"] == [1, 3]
+    assert meta["provenance"]["pegging"] == {"method": "polytropic", "polytropic_n": 1.32,
+                                             "window_deg": [-100.0, -30.0]}
     assert att == []
 
 
