@@ -8,21 +8,24 @@ Input: the trigger-frame grids of :mod:`.pressure`. Steps:
    compared with the same window 360 deg later (gas exchange); the sum over cylinders
    decides. It needs the first ~750 deg; a contrast below ``min_contrast_bar`` is an
    error (motored or dead channels), never a guess.
-2. **Pegging.** At intake BDC of cylinder ``c`` (local -180 deg, convention angle
-   ``720 k + tdc_c - 180``) the cylinder pressure equals the manifold pressure; the
-   offset ``mean(p_man) - mean(p_c)`` over ``+-peg_half_width_deg`` around each intake
-   BDC is a *knot*. The offset at any angle is the linear interpolation between the two
-   knots around it, so within a cycle's -180..540 deg it is exactly the interpolation
-   between the intake BDC of the cycle and that of the next cycle, and consecutive
-   cycles share their knot: the pegged trace has no step. A linear charge-amplifier
-   drift is removed exactly.
+2. **Pegging** (:mod:`.pegging`). A *knot* (offset) per cylinder and cycle: two-BDC on
+   the manifold pressure (at intake BDC, local -180 deg, the cylinder holds it), a
+   polytropic fit on compression, or a fixed pressure at intake BDC
+   (``CyclesConfig.pegging_method``; "auto" = manifold when the traces carry it). The
+   offset at any angle is the linear interpolation between the two knots around it, so
+   consecutive cycles share their knot: the pegged trace has no step, and a linear
+   charge-amplifier drift is removed exactly.
 3. **Cycles.** Cylinder cycle ``(k, c)`` is its window -360..+360 deg (both ends, 720 /
    step + 1 points) around its firing TDC, on the fine grid and on the grid; it needs
-   the knots at -900, -180 and +540 deg.
-4. **Merged trace** per engine cycle ``k``: convention angles ``720 k - 120 .. 720 k +
-   600`` (grid), each cylinder owning the 240 deg window centred on its firing TDC, plus
-   every cylinder's pegged pressure over the same angles (for the synthesised
+   the knots of cycles k - 1, k and k + 1.
+4. **Merged trace** per engine cycle ``k``: convention angles from ``720 k +
+   cycle_start_deg(firing TDCs)`` over 720 deg (grid; -120 .. 600 for three cylinders),
+   each angle owned by the indicated cylinder whose firing TDC is nearest, plus every
+   indicated cylinder's pegged pressure over the same angles (for the synthesised
    acceleration).
+
+The pressure columns are any subset of the engine's cylinders (``CyclesConfig.cylinders``,
+the others absent); the manifold column, when recorded, comes last.
 
 A cycle whose window or knots touch an angle not covered (flagged revolution, start or
 end of the recording) is reported in ``skipped`` with the reason and never produced.

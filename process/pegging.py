@@ -1,11 +1,20 @@
-"""Two-BDC pegging of the cycles stage (docs/method.md 4, step 2).
+"""Pegging of the cycles stage (docs/method.md 4, step 2; docs/processing-pressure.md).
 
-At intake BDC of cylinder ``c`` (local -180 deg, convention angle ``720 k + tdc_c - 180``)
-the cylinder pressure equals the manifold pressure; the offset ``mean(p_man) - mean(p_c)``
-over ``+-peg_half_width_deg`` around each intake BDC is a *knot*. The offset at any angle
-is the linear interpolation between the two knots around it, so consecutive cycles share
-their knot and the pegged trace has no step; a linear charge-amplifier drift is removed
-exactly. :func:`peg_batch` pegs many windows of one cylinder in one kernel call.
+One *knot* (offset, bar) per indicated cylinder ``c`` and cycle ``k``, by the method of
+:attr:`CyclesConfig.pegging_method <crankpress.process.cycle_store.CyclesConfig>`:
+
+* ``"manifold"`` (two-BDC): at intake BDC (local -180 deg) the cylinder holds the
+  manifold pressure; knot = ``mean(p_man) - mean(p_c)`` over ``+-peg_half_width_deg``;
+* ``"fixed"``: the same with the manifold replaced by ``intake_bdc_bar``;
+* ``"polytropic"``: the offset ``dp`` of the least-squares fit ``p_c + dp = C V^-n`` over
+  the compression window ``polytropic_window_deg`` (``n`` fixed or fitted), knot at the
+  window's middle.
+
+The offset at any angle is the linear interpolation between the two knots around it,
+so consecutive cycles share their knot and the pegged trace has no step; a linear
+charge-amplifier drift is removed exactly. :func:`peg_batch` pegs many windows of one
+cylinder in one kernel call. Pressure columns are indexed ``c`` (0-based) and belong to
+engine cylinder ``state.cylinders[c]`` (1-based).
 """
 
 from __future__ import annotations

@@ -154,10 +154,10 @@ def test_four_cylinders_one_indicated_no_manifold(four):
     assert len(ms) >= 10
     for m in ms:
         tr = truth[(m.cycle, 1)]
-        assert abs(m.imep_net_bar / tr.imep_net_bar - 1.0) < 0.01  # measured 0.1 %
-        assert abs(m.imep_net_bar / ref[m.cycle] - 1.0) < 0.01  # measured 0.2 %
-        assert abs(m.pmax_bar / tr.pmax_bar - 1.0) < 0.005  # measured 0.2 % (n 1.32 for a gas of 1.34)
-        assert abs(m.theta_pmax_deg - tr.theta_pmax_deg) < 0.2  # measured 0.05 deg
+        assert abs(m.imep_net_bar / tr.imep_net_bar - 1.0) < 0.01  # measured 0.12 %
+        assert abs(m.imep_net_bar / ref[m.cycle] - 1.0) < 0.01  # measured 0.06 %
+        assert abs(m.pmax_bar / tr.pmax_bar - 1.0) < 0.005  # measured 0.16 % (n 1.32 for a gas of 1.34)
+        assert abs(m.theta_pmax_deg - tr.theta_pmax_deg) < 0.2  # measured 0.04 deg
     # the engine cycle is the four-cylinder one, and the merged trace is cylinder 1's throughout
     cs = load_cycles(out)
     assert cs.cylinders == (1,) and cs.pressure_bar.shape[2] == 1
