@@ -116,6 +116,7 @@ def test_import_defaults():
 def test_process_and_calibrate_defaults():
     a = parse("process", "run.mcap")
     assert a.step == field(PipelineConfig, "step_deg") == kw(process_recording, "step_deg")
+    assert a.pegging == field(PipelineConfig, "pegging_method") == kw(process_recording, "pegging_method")
     a = parse("calibrate", "coast.mcap", "-o", "enc.json")
     assert a.min_speed == kw(calibrate_from_blocks, "min_speed_fraction")
     assert a.method == kw(learn_tooth_angles, "method")
