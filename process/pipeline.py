@@ -114,9 +114,16 @@ class PipelineConfig:
         Exponent of the polytropic fit (None = fitted per cycle).
     intake_bdc_bar : float
         Absolute pressure at intake BDC of ``pegging_method = "fixed"``, bar.
+    cylinders : tuple of int or None
+        The indicated cylinders (1-based), whose channels ``p_cyl<N>`` are read; None =
+        every cylinder of the engine (set by :meth:`with_channels`).
+    manifold : bool
+        Whether the manifold channel ``p_man`` is read (set by :meth:`with_channels`; only
+        for ``pegging_method`` "auto" or "manifold").
 
-    ``pressure`` and ``cycles``, when given, are used as they are; otherwise they follow
-    the engine, the options above and (:meth:`with_channels`) the recorded channels.
+    ``pressure`` and ``cycles``, when given, are used as they are; otherwise
+    :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
+    fields above when the chain starts.
     """
 
     kind: str = "encoder"
@@ -130,6 +137,8 @@ class PipelineConfig:
     pegging_method: str = "auto"
     polytropic_n: float | None = 1.32
     intake_bdc_bar: float = 1.0
+    cylinders: tuple | None = None
+    manifold: bool = True
 
     @classmethod
     def from_metadata(cls, metadata: dict, *, channels=None, **kwargs) -> PipelineConfig:
@@ -175,19 +184,27 @@ class PipelineConfig:
         elif method == "manifold" and not has_man:
             raise PressureChannelError(f"--pegging manifold needs the manifold pressure channel {MANIFOLD_CHANNEL}, "
                                        f"which is not recorded (channels: {names}); use polytropic or fixed")
-        pressure = replace(self.pressure or PressureConfig(grid_step_deg=self.step_deg),
-                           cylinder_channels=tuple(name for _, name in found),
-                           manifold_channel=MANIFOLD_CHANNEL if method == "manifold" else None)
-        cycles = replace(self.cycles_config(), cylinders=tuple(c for c, _ in found), pegging_method=method)
-        return replace(self, pressure=pressure, cycles=cycles, pegging_method=method)
+        return replace(self, cylinders=tuple(c for c, _ in found), manifold=method == "manifold",
+                       pegging_method=method)
+
+    def pressure_config(self) -> PressureConfig:
+        """The pressure stage's settings: ``pressure`` if given, else the channels of the
+        indicated cylinders (and ``p_man`` if read) on the ``step_deg`` grid."""
+        if self.pressure is not None:
+            return self.pressure
+        cyl = self.cylinders if self.cylinders is not None else range(1, self.geometry.n_cylinders + 1)
+        return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg,
+                              manifold_channel=MANIFOLD_CHANNEL if self.manifold and self.pegging_method in
+                              ("auto", "manifold") else None)
 
     def cycles_config(self) -> CyclesConfig:
-        """The cycle stage's settings: ``cycles`` if given, else from the engine and the pegging options."""
+        """The cycle stage's settings: ``cycles`` if given, else from the engine, the
+        indicated cylinders and the pegging options."""
         if self.cycles is not None:
             return self.cycles
         return CyclesConfig(firing_tdc_deg=tuple(self.geometry.firing_tdc_deg), pegging_method=self.pegging_method,
                             polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
-                            geometry=self.geometry)
+                            geometry=self.geometry, cylinders=self.cylinders)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -219,7 +236,7 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     pressure = cycles = None
     if cfg.with_pressure:
-        pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
+        pcfg = cfg.pressure_config()
         cyc_cfg = cfg.cycles_config()
         pressure = pressure_init(cfg.calibration, pcfg, timebase_hz)
         cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)

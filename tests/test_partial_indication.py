@@ -196,7 +196,8 @@ def test_channel_errors_name_the_channel():
 def test_two_of_three_cylinders():
     blocks, meta = sim_blocks("3", ("p_cyl2", "p_cyl3"), seed=1)  # cylinder 1 (and p_man) not recorded
     out, cfg = derived(blocks, meta)
-    assert cfg.cycles.cylinders == (2, 3) and cfg.cycles.pegging_method == "polytropic"
+    assert cfg.cycles_config().cylinders == (2, 3) and cfg.cycles_config().pegging_method == "polytropic"
+    assert cfg.pressure_config().channels == ("p_cyl2", "p_cyl3")
     truth = truth_cycles(blocks)
     ms = [b for b in out if isinstance(b, B.CycleMetrics)]
     assert {m.cylinder for m in ms} == {2, 3} and len(ms) >= 18
@@ -285,7 +286,7 @@ def test_fixed_pegging_is_the_given_pressure_at_intake_bdc():
     blocks, meta = sim_blocks("4", ("p_cyl1",), seed=5, cycles=10)
     p_bdc = 0.9  # a value the recording does not know; the pegged trace must hold it at intake BDC
     out, cfg = derived(blocks, meta, pegging_method="fixed", intake_bdc_bar=p_bdc)
-    assert cfg.cycles.pegging_method == "fixed"
+    assert cfg.cycles_config().pegging_method == "fixed" and cfg.pressure_config().manifold_channel is None
     cps = [b for b in out if isinstance(b, B.CylinderPressure)]
     assert cps
     p_man = meta["test_point"]["manifold_pressure_bar"]
