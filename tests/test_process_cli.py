@@ -56,11 +56,12 @@ def test_derived_metadata_of_the_three_writers():
     assert meta["provenance"] == {"source_recording": "v.mcap", "source_sha256": "cd" * 32,
                                   "tooth_calibration": "none (nominal pitch)",
                                   "frame": "wheel (0 = first tooth after the gap)", "tdc_offset_deg": None,
-                                  "step_deg": 1.0, "crankpress": __version__}
+                                  "step_deg": 1.0, "crankpress": __version__, **auto}
     for with_pressure, frame in ((True, "convention"), (False, "TDC of cylinder 1")):
         meta, _ = derived_metadata(PipelineConfig(kind="teeth", tdc_offset_deg=78.5, with_pressure=with_pressure),
                                    source_metadata=src, source_name="v.mcap")
         assert meta["provenance"]["frame"].startswith(frame) and meta["provenance"]["tdc_offset_deg"] == 78.5
+        assert ("pegging" in meta["provenance"]) == with_pressure
     _, att = derived_metadata(PipelineConfig(kind="teeth", calibration=ToothCalibration.nominal(60, 2)),
                               source_metadata=src, source_name="v.mcap", source_sha256="cd" * 32)
     assert [a[0] for a in att] == ["teeth.json"]
