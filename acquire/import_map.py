@@ -25,9 +25,9 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     group = "ADC"
     channel = "Hall"
     kind = "teeth"                 # or "encoder" with name rev/deg -> /raw/encoder/<name>
-    low = -0.5
+    low = -0.5                     # omit low/high: thresholds from the running amplitude
     high = 0.5
-    teeth = 60
+    teeth = 60                     # omit teeth/missing: detected from the edge periods
     missing = 2
 """
 
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
-from .sampled_edges import counter_block, extract_edges, find_gaps, tooth_block
+from .sampled_edges import counter_block, detect_wheel, extract_edges, extract_edges_auto, find_gaps, tooth_block
 from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
@@ -59,7 +59,8 @@ _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits"}
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
-                               "sample_rate_hz", "timer_hz"}
+                               "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s"}
+_AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
 
 
 @dataclass
@@ -153,12 +154,87 @@ def load_map(path) -> ImportMap:
         if kind not in ("teeth", "encoder") or (kind == "encoder" and name not in ("rev", "deg")):
             raise SourceError(f"mapping: sampled.{name}: kind must be 'teeth', or 'encoder' "
                               "with the name rev or deg")
-        if "low" not in t or "high" not in t:
-            raise SourceError(f"mapping: sampled.{name} needs the hysteresis thresholds low and high")
+        _check_sampled(name, t)
         m.sampled[name] = t
     if not (m.counters or m.analog_channels or m.sampled):
         raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels or sampled)")
     return m
+
+
+def _number(where, t, key, lo=-math.inf, hi=math.inf, what="a number"):
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo < v < hi):
+        raise SourceError(f"mapping: {where}.{key} = {v!r}; it must be {what}")
+    return float(v)
+
+
+def _check_sampled(name, t):
+    """Thresholds: both low and high (fixed), or neither (auto, optional auto_* keys)."""
+    where = f"sampled.{name}"
+    fixed = [k for k in ("low", "high") if k in t]
+    if len(fixed) == 1:
+        raise SourceError(f"mapping: {where} gives {fixed[0]} alone; give both low and high, or neither "
+                          "(thresholds derived from the signal's running amplitude)")
+    if fixed:
+        low, high = _number(where, t, "low"), _number(where, t, "high")
+        if not low < high:
+            raise SourceError(f"mapping: {where}: low = {low:g} must be below high = {high:g}")
+        auto = [k for k in _AUTO_KEYS if k in t]
+        if auto:
+            raise SourceError(f"mapping: {where}: {', '.join(auto)} apply only without low/high; "
+                              "remove low and high to use automatic thresholds")
+    else:
+        if "level" in t:
+            raise SourceError(f"mapping: {where}: level needs low and high; with automatic thresholds "
+                              "use auto_level (fraction of the running range, 0..1)")
+        lvl = _number(where, t, "auto_level", 0.0, 1.0, "between 0 and 1 (exclusive)") if "auto_level" in t else 0.5
+        if "auto_hysteresis" in t:
+            _number(where, t, "auto_hysteresis", 0.0, min(lvl, 1.0 - lvl),
+                    f"> 0 and < {min(lvl, 1.0 - lvl):g} (the distance of auto_level from 0 and 1)")
+        if "auto_window_s" in t:
+            _number(where, t, "auto_window_s", 0.0, math.inf, "> 0 s (a few tooth pitches at the lowest speed)")
+    for key in ("teeth", "missing"):
+        if key in t and (isinstance(t[key], bool) or not isinstance(t[key], int)):
+            raise SourceError(f"mapping: {where}.{key} = {t[key]!r}; it must be an integer")
+    if "teeth" in t and "missing" in t and not (t["teeth"] >= 8 and 1 <= t["missing"] <= t["teeth"] // 4):
+        raise SourceError(f"mapping: {where}: teeth = {t['teeth']}, missing = {t['missing']} is not a wheel "
+                          "with a missing-tooth gap (need teeth >= 8 and 1 <= missing <= teeth / 4)")
+
+
+def _sampled_edges(origin, name, t, v, fs):
+    """Edge times of a sampled channel: fixed thresholds, or automatic ones."""
+    falling = bool(t.get("falling", False))
+    if "low" in t:
+        return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
+    return extract_edges_auto(v, fs, level_fraction=float(t.get("auto_level", 0.5)),
+                              hysteresis=float(t.get("auto_hysteresis", 0.1)),
+                              window_s=float(t.get("auto_window_s", 0.05)), falling=falling)
+
+
+def _wheel_of(origin, name, t, edges):
+    """``(teeth, missing)`` of a sampled wheel: from the mapping, checked against the data,
+    or detected from the edge periods when the mapping omits them."""
+    where = f"sampled.{name}"
+    guess = detect_wheel(edges)
+    given = ("teeth" in t, "missing" in t)
+    if not all(given):
+        if guess is None:
+            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular missing-tooth gap, "
+                              "so the wheel cannot be detected; give teeth and missing in the mapping, or "
+                              "check the thresholds (low/high, or auto_level/auto_hysteresis) and falling")
+        teeth = int(t.get("teeth", guess.teeth))
+        missing = int(t.get("missing", teeth - guess.edges_per_rev))
+    else:
+        teeth, missing = int(t["teeth"]), int(t["missing"])
+    if guess is not None and guess.share >= 0.5 and not (
+            guess.teeth == teeth and abs(guess.missing - missing) <= 1):
+        raise SourceError(f"{origin}: {where}: {guess.describe()}; the mapping says {teeth}-{missing}. "
+                          f"Set teeth = {guess.teeth} and missing = {guess.missing} (or omit both to use "
+                          "the detected wheel), or check the thresholds and falling")
+    if not (teeth >= 8 and 1 <= missing <= teeth // 4):
+        raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
+                          "and missing in the mapping")
+    return teeth, missing
 
 
 def _prop(table, props, key, default):
@@ -244,16 +320,16 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         if not (fs > 0 and math.isfinite(fs)):
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
                               "wf_increment or a time column)")
-        edges = extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"),
-                              falling=bool(t.get("falling", False)))
+        edges = _sampled_edges(origin, name, t, v, fs)
+        kind = t.get("kind", "teeth")
+        teeth, missing = _wheel_of(origin, name, t, edges) if kind == "teeth" else (0, 0)
         timer = float(t.get("timer_hz", 80e6))
         if not (timer > 0 and math.isfinite(timer)):
             raise SourceError(f"{origin}: sampled.{name}: timer_hz is {timer}; it must be > 0 Hz")
-        gap = find_gaps(edges, int(t.get("missing", 2)))
+        gap = find_gaps(edges, missing) if kind == "teeth" else None
         for a, b in _splits(edges, block_s):
-            if t.get("kind", "teeth") == "teeth":
-                out.append(tooth_block(edges[a:b], gap[a:b], channel=name,
-                                       teeth=int(t.get("teeth", 60)), missing=int(t.get("missing", 2)),
+            if kind == "teeth":
+                out.append(tooth_block(edges[a:b], gap[a:b], channel=name, teeth=teeth, missing=missing,
                                        timer_hz=timer, first_tooth=a))
             else:
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))

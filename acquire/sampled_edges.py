@@ -17,12 +17,15 @@ recording can be processed in chunks with the same result as in one piece.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
 from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
 
-__all__ = ["EdgeState", "extract_edges", "find_gaps", "tooth_block", "counter_block"]
+__all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
+           "counter_block", "WheelGuess", "detect_wheel"]
 
 # state vector: armed, pending crossing position (-1: none), previous sample, samples seen
 _ARMED, _PENDING, _PREV, _SEEN = 0, 1, 2, 3
@@ -120,6 +123,192 @@ def extract_edges(x, sample_rate_hz: float, low: float, high: float, *, level=No
     out = np.empty(v.shape[0] // 2 + 2)
     n = _rising_crossings(v, float(low), float(high), float(level), state, out)
     return t0_s + out[:n] / float(sample_rate_hz)
+
+
+# auto-threshold state: the edge state, then the running range (segment count, current
+# segment max/min, previous segment max/min, 1 once a full segment has been seen)
+_SEG_N, _CUR_MAX, _CUR_MIN, _PREV_MAX, _PREV_MIN, _READY = 4, 5, 6, 7, 8, 9
+
+
+def AutoEdgeState() -> np.ndarray:
+    """Initial state of :func:`extract_edges_auto` (nothing seen)."""
+    return np.array([0.0, -1.0, 0.0, 0.0, 0.0, -np.inf, np.inf, -np.inf, np.inf, 0.0])
+
+
+@numba.njit(cache=True)
+def _rising_crossings_auto(x, seg_len, level_frac, hyst_frac, state, out):
+    """:func:`_rising_crossings` with thresholds from the running range of ``x``.
+
+    The range is the max/min over the current and the previous segment of ``seg_len``
+    samples; ``level = min + level_frac * range``, ``low/high = level -/+ hyst_frac * range``.
+    No edge is taken before the first full segment. Returns the count; ``state`` is updated.
+    """
+    armed = state[_ARMED] > 0.5
+    pending = state[_PENDING]
+    prev = state[_PREV]
+    seen = state[_SEEN]
+    seg_n = state[_SEG_N]
+    cur_max, cur_min = state[_CUR_MAX], state[_CUR_MIN]
+    prev_max, prev_min = state[_PREV_MAX], state[_PREV_MIN]
+    ready = state[_READY] > 0.5
+    n_out = 0
+    for i in range(x.shape[0]):
+        v = x[i]
+        g = seen + i
+        if v > cur_max:
+            cur_max = v
+        if v < cur_min:
+            cur_min = v
+        seg_n += 1.0
+        if ready:
+            hi = max(cur_max, prev_max)
+            lo = min(cur_min, prev_min)
+            span = hi - lo
+            level = lo + level_frac * span
+            low = level - hyst_frac * span
+            high = level + hyst_frac * span
+            if armed:
+                if v < level:
+                    pending = -1.0
+                elif pending < 0.0 and g > 0 and prev < level:
+                    pending = g - 1.0 + (level - prev) / (v - prev)
+                if v >= high and pending >= 0.0:
+                    out[n_out] = pending
+                    n_out += 1
+                    armed = False
+                    pending = -1.0
+            elif v <= low:
+                armed = True
+        if seg_n >= seg_len:
+            prev_max, prev_min = cur_max, cur_min
+            cur_max, cur_min = -np.inf, np.inf
+            seg_n = 0.0
+            ready = True
+        prev = v
+    state[_ARMED] = 1.0 if armed else 0.0
+    state[_PENDING] = pending
+    state[_PREV] = prev
+    state[_SEEN] = seen + x.shape[0]
+    state[_SEG_N] = seg_n
+    state[_CUR_MAX], state[_CUR_MIN] = cur_max, cur_min
+    state[_PREV_MAX], state[_PREV_MIN] = prev_max, prev_min
+    state[_READY] = 1.0 if ready else 0.0
+    return n_out
+
+
+def extract_edges_auto(x, sample_rate_hz: float, *, level_fraction: float = 0.5, hysteresis: float = 0.1,
+                       window_s: float = 0.05, falling: bool = False, t0_s: float = 0.0, state=None):
+    """Edge times of a sampled signal with thresholds that follow its amplitude.
+
+    The thresholds of :func:`extract_edges` are derived from the running range of the
+    signal (max minus min over the last one to two windows of ``window_s``), so they follow
+    an inductive pickup's amplitude as the speed changes, a DC offset and a slow drift:
+    edges are timed at ``min + level_fraction * range`` with a hysteresis of
+    ``hysteresis * range`` either side. A tooth whose peaks reach past the hysteresis
+    band (an attenuated tooth of at least ``2 * hysteresis`` of full height on a bipolar
+    signal) still gives its edge. No edge is taken during the first window.
+
+    Parameters
+    ----------
+    x : array_like (n,)
+        The samples.
+    sample_rate_hz : float
+    level_fraction : float
+        Timing level as a fraction of the running range, in (0, 1); 0.5 suits a bipolar
+        (inductive) or a full-height Hall signal.
+    hysteresis : float
+        Half-width of the hysteresis band, fraction of the running range, > 0.
+    window_s : float
+        Window of the running range, s: longer than the gap (a few tooth pitches at the
+        lowest speed), shorter than the time over which the amplitude changes much.
+    falling : bool
+        Falling edges (for an inductive pickup: the zero crossing at the tooth centre).
+    t0_s : float
+        Time of the first sample ever, s.
+    state : ndarray, optional
+        From the previous chunk (:func:`AutoEdgeState` for the first); updated in place.
+
+    Returns
+    -------
+    t_s : ndarray float64 (m,)
+        Edge times, s.
+    """
+    if not 0.0 < level_fraction < 1.0:
+        raise ValueError(f"level_fraction must lie in (0, 1), got {level_fraction}")
+    if not (hysteresis > 0 and hysteresis < min(level_fraction, 1.0 - level_fraction)):
+        raise ValueError(f"hysteresis must be > 0 and < min(level_fraction, 1 - level_fraction) = "
+                         f"{min(level_fraction, 1.0 - level_fraction):g}, got {hysteresis}")
+    if sample_rate_hz <= 0:
+        raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
+    if not window_s > 0:
+        raise ValueError(f"window_s must be > 0 s, got {window_s}")
+    v = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel())
+    frac = float(level_fraction)
+    if falling:
+        v, frac = -v, 1.0 - frac
+    if state is None:
+        state = AutoEdgeState()
+    elif state.shape != (10,):
+        raise ValueError(f"state must have shape (10,), got {state.shape}")
+    seg = max(2.0, round(window_s * sample_rate_hz))
+    out = np.empty(v.shape[0] // 2 + 2)
+    n = _rising_crossings_auto(v, float(seg), frac, float(hysteresis), state, out)
+    return t0_s + out[:n] / float(sample_rate_hz)
+
+
+@dataclass(frozen=True)
+class WheelGuess:
+    """What the edge periods say about a tooth wheel (:func:`detect_wheel`).
+
+    ``teeth`` / ``missing``: the wheel (pitch positions per revolution, teeth left out);
+    ``edges_per_rev``: the most common number of edges between two gaps and ``share`` the
+    fraction of revolutions that have it; ``gap_pitches``: the median gap period in pitches
+    (``missing + 1`` on a perfect wheel); ``revolutions``: complete revolutions seen.
+    """
+
+    teeth: int
+    missing: int
+    edges_per_rev: int
+    gap_pitches: float
+    revolutions: int
+    share: float
+
+    def describe(self) -> str:
+        return (f"{self.edges_per_rev} edges per revolution with a gap of {self.gap_pitches:.1f} pitches "
+                f"({self.teeth}-{self.missing} wheel; {self.share:.0%} of {self.revolutions} revolutions)")
+
+
+def detect_wheel(t_s, *, min_revolutions: int = 3) -> WheelGuess | None:
+    """Teeth and missing teeth of a wheel from its edge times (None if unclear).
+
+    A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
+    around it (a single missing tooth doubles the period); the edges between consecutive
+    gaps are counted, and ``teeth`` is the revolution time divided by the median pitch
+    (rounded), so a tooth beside the gap that is lost or split does not change it.
+    Needs ``min_revolutions`` complete revolutions.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.size < 16:
+        return None
+    p = np.diff(t)
+    w = 4
+    pad = np.pad(p, w, mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * w + 1)
+    nb = np.median(np.delete(win, w, axis=1), axis=1)
+    gaps = np.flatnonzero(p > 1.4 * nb)  # period index i: t[i] -> t[i + 1]
+    if gaps.size < min_revolutions + 1:
+        return None
+    counts = np.diff(gaps)  # edges per revolution (gap to gap)
+    rev_t = t[gaps[1:] + 1] - t[gaps[:-1] + 1]
+    vals, freq = np.unique(counts, return_counts=True)
+    edges = int(vals[np.argmax(freq)])
+    pitch = np.array([np.median(p[a + 1:b]) for a, b in zip(gaps[:-1], gaps[1:])])
+    teeth = int(np.round(np.median(rev_t / pitch)))
+    gap_pitches = float(np.median(p[gaps] / nb[gaps]))
+    missing = teeth - edges
+    if teeth < 8 or not 1 <= missing <= teeth // 4:
+        return None
+    return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), float(freq.max() / counts.size))
 
 
 def find_gaps(t_s, missing: int = 2, ratio: float | None = None) -> np.ndarray:

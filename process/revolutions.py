@@ -69,7 +69,10 @@ class Revolutions:
             while j < n and valid[j] and index[j] == index[j - 1] + 1:
                 j += 1
             theta = (360.0 * index[i:j, None] + mark_deg[None, :]).ravel()
-            t = (self.mark_ticks[i:j] / timebase_hz).ravel()
+            ticks = self.mark_ticks[i:j].ravel()
+            t = ticks / timebase_hz
+            if ticks.min() < 0:  # a valid revolution without one mark (a tooth wheel's tooth beside the gap)
+                theta, t = theta[ticks >= 0], t[ticks >= 0]
             yield r, int(index[j - 1]), theta, t
             i = j
 

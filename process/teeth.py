@@ -48,18 +48,30 @@ from .revolutions import Revolutions
 from .state import evolve
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
-           "GAP_RATIO", "GLITCH_RATIO", "ToothStreamError"]
+           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
 
-#: An interval longer than this factor times the previous one is the gap (3x nominal).
+#: An interval longer than this factor times the previous one is the gap (3x nominal) of a
+#: 60-2 wheel; in general ``1 + missing / 2`` (:func:`gap_ratio`).
 GAP_RATIO = 2.0
+
+
+def gap_ratio(missing: int) -> float:
+    """Interval ratio above which a tooth follows the gap: ``1 + missing / 2`` (2 on 60-2,
+    1.5 on 36-1, whose nominal gap ratios are 3 and 2)."""
+    return 1.0 + missing / 2.0
 #: An interval ratio further than this factor from its expected value is a glitch.
 GLITCH_RATIO = 1.5
+#: Beside the gap (the last tooth before it, tooth 0 and tooth 1) the teeth of real wheels
+#: are machined or magnetised differently: their ratios may lie this factor from nominal
+#: (a 60-2 gap ratio of 1.8-5 instead of 3).
+GAP_TOLERANCE = 5.0 / 3.0
 
 # fault codes of a revolution (the first fault found is reported)
 OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
-# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution
-C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS = range(10)
-N_CARRY = 10
+# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution, counts of
+# slips and of revolutions kept without the tooth beside the gap
+C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE = range(11)
+N_CARRY = 11
 
 
 class ToothStreamError(ValueError):
@@ -101,6 +113,11 @@ class TeethState:
         """Resynchronisations so far (the wheel count slipped)."""
         return int(self.carry[C_SLIPS])
 
+    @property
+    def missed_beside_gap(self) -> int:
+        """Revolutions kept although the tooth before the gap gave no edge."""
+        return int(self.carry[C_BESIDE])
+
 
 def _fresh_carry() -> np.ndarray:
     c = np.zeros(N_CARRY, np.int64)
@@ -116,7 +133,7 @@ def teeth_init(teeth: int = 60, missing: int = 2) -> TeethState:
 
 
 @numba.njit(cache=True)
-def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, gap_ratio, glitch_ratio):
+def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio):
     """Fault code of one tooth at wheel position ``p`` (0 = first after the gap)."""
     if have_ratio and d1 <= 0:
         return NONINC
@@ -126,12 +143,15 @@ def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, gap_ratio, glitch_ratio
         if (ratio > gap_ratio) != (p == 0):
             return RATIO
         e = 1.0
+        tol = glitch_ratio
         if p == 0:
             e = n_missing + 1.0
         elif p == 1:
             e = 1.0 / (n_missing + 1.0)
+        if p <= 1 or p == n_rev - 1:
+            tol = max(glitch_ratio, GAP_TOLERANCE)
         x = ratio / e
-        if x > glitch_ratio or x < 1.0 / glitch_ratio:
+        if x > tol or x < 1.0 / tol:
             return GLITCH
     return OK
 
@@ -201,9 +221,20 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
             rel = s - c[C_SEQ0]
             r = rel // n_rev
             p = rel - r * n_rev
-            f = _tooth_fault(p, g, have, ratio, d1, n_missing, gap_ratio, glitch_ratio)
+            f = _tooth_fault(p, g, have, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio)
             slip = p != 0 and g == 1 and have and d1 > 0 and ratio > gap_ratio
-            if slip:  # a gap where the count says none: the wheel count slipped
+            beside = slip and p == n_rev - 1 and c[C_CODE] == OK
+            if beside and ratio / (n_missing + 2.0) < GAP_TOLERANCE and ratio / (n_missing + 2.0) > 1.0 / GAP_TOLERANCE:
+                # one edge short and a gap one pitch too long: the tooth before the gap gave
+                # no edge (attenuated); keep the revolution without it
+                c[C_BESIDE] += 1
+                n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr, n_have, marks)
+                new_rev = c[C_REV] + 1
+                c[C_SEQ0] = s - n_rev * new_rev
+                _open(c, cx, row, new_rev, OK, 0, 0.0)
+                row[0] = t
+                c[C_NHAVE] = 1
+            elif slip:  # a gap where the count says none: the wheel count slipped
                 c[C_SLIPS] += 1
                 if c[C_CODE] == OK:
                     c[C_CODE], c[C_POS], cx[0] = SLIP, p, ratio
@@ -235,22 +266,37 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
     return n_out
 
 
-def teeth_reason(code: int, p: int, x: float, n_rev: int = 58) -> str:
-    """Text of a revolution fault code (as in ``Revolutions.reasons``)."""
+def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2) -> str:
+    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen, where,
+    and what to change (docs/importing.md, "Real crank wheels")."""
+    wheel = f"{n_rev + missing}-{missing}"
+    lo, hi = (missing + 1) / GAP_TOLERANCE, (missing + 1) * GAP_TOLERANCE
     if code == LOST:
         return f"{p} teeth lost (sequence gap)"
     if code == FLAG:
         return (f"gap flag at tooth {p}, where the count expects no gap" if p else
                 "no gap flag at tooth 0, where the count expects the gap")
     if code == RATIO:
-        return (f"interval ratio {x:.2f} at tooth {p} looks like the gap" if p else
-                f"interval ratio {x:.2f} at tooth 0 is not a gap (expected ~3)")
+        if p:
+            return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
+                    f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
+                    f"the wheel is not {wheel}")
+        return (f"interval ratio {x:.2f} at tooth 0 is not a gap (a {wheel} gap is {lo:.1f}-{hi:.1f}): "
+                "one edge too many in this revolution (noise or a split tooth beside the gap: raise the "
+                "thresholds or auto_hysteresis), or the wheel is not " + wheel)
     if code == GLITCH:
-        return f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio"
+        if p <= 1 or p == n_rev - 1:
+            return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
+                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
+                    f"attenuated tooth there) and that the wheel is {wheel}")
+        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra or "
+                "displaced edge: noise through the hysteresis, raise it)")
     if code == NONINC:
         return f"non-increasing tooth times at tooth {p}"
     if code == SLIP:
-        return f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised"
+        return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
+                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution: check the "
+                f"thresholds, and that the mapping's teeth/missing ({wheel}) match the wheel)")
     return ""
 
 
@@ -329,9 +375,10 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     xr = np.empty(cap)
     marks = np.full((cap, n_rev), -1, np.int64)
     m = _sync_teeth(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), state.missing,
-                    GAP_RATIO, GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
+                    gap_ratio(state.missing), GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
                     n_have, marks)
-    reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev))
+    reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev,
+                                                 state.missing))
                     for i in range(m) if code[i] != OK)
     out = Revolutions(index=index[:m], start_ticks=start[:m], end_ticks=stop[:m],
                       mark_ticks=marks[:m], valid=code[:m] == OK, n_marks=n_have[:m],

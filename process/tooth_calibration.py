@@ -105,7 +105,7 @@ def _segments(revolutions):
     """Runs of consecutive valid revolutions: list of (index, start, marks, end) arrays."""
     idx, start, end, marks = [], [], [], []
     for revs in revolutions:
-        ok = np.asarray(revs.valid, bool)
+        ok = np.asarray(revs.valid, bool) & (revs.mark_ticks >= 0).all(axis=1)  # every tooth seen
         idx.append(revs.index[ok]), start.append(revs.start_ticks[ok])
         end.append(revs.end_ticks[ok]), marks.append(revs.mark_ticks[ok])
     if not idx:
