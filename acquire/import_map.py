@@ -42,7 +42,15 @@ from pathlib import Path
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
-from .sampled_edges import counter_block, detect_wheel, extract_edges, extract_edges_auto, find_gaps, tooth_block
+from .sampled_edges import (
+    counter_block,
+    detect_wheel,
+    extract_edges,
+    extract_edges_auto,
+    find_gaps,
+    merge_split_teeth,
+    tooth_block,
+)
 from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
@@ -59,7 +67,8 @@ _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits"}
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
-                               "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s"}
+                               "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s",
+                               "merge_split_teeth"}
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
 
 
@@ -322,6 +331,8 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
                               "wf_increment or a time column)")
         edges = _sampled_edges(origin, name, t, v, fs)
         kind = t.get("kind", "teeth")
+        if kind == "teeth" and t.get("merge_split_teeth", True):
+            edges, _ = merge_split_teeth(edges)
         teeth, missing = _wheel_of(origin, name, t, edges) if kind == "teeth" else (0, 0)
         timer = float(t.get("timer_hz", 80e6))
         if not (timer > 0 and math.isfinite(timer)):

@@ -25,7 +25,7 @@ import numpy as np
 from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
-           "counter_block", "WheelGuess", "detect_wheel"]
+           "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth"]
 
 # state vector: armed, pending crossing position (-1: none), previous sample, samples seen
 _ARMED, _PENDING, _PREV, _SEEN = 0, 1, 2, 3
@@ -284,17 +284,16 @@ def detect_wheel(t_s, *, min_revolutions: int = 3) -> WheelGuess | None:
     A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
     around it (a single missing tooth doubles the period); the edges between consecutive
     gaps are counted, and ``teeth`` is the revolution time divided by the median pitch
-    (rounded), so a tooth beside the gap that is lost or split does not change it.
+    (rounded), so a tooth beside the gap that is lost or split does not change it. When
+    some revolutions have one edge more than the most common count and a gap one pitch
+    shorter, the tooth beside the gap is taken as present but usually missed.
     Needs ``min_revolutions`` complete revolutions.
     """
     t = np.asarray(t_s, dtype=np.float64)
     if t.size < 16:
         return None
     p = np.diff(t)
-    w = 4
-    pad = np.pad(p, w, mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * w + 1)
-    nb = np.median(np.delete(win, w, axis=1), axis=1)
+    nb = _neighbour_pitch(p)
     gaps = np.flatnonzero(p > 1.4 * nb)  # period index i: t[i] -> t[i + 1]
     if gaps.size < min_revolutions + 1:
         return None
@@ -302,13 +301,53 @@ def detect_wheel(t_s, *, min_revolutions: int = 3) -> WheelGuess | None:
     rev_t = t[gaps[1:] + 1] - t[gaps[:-1] + 1]
     vals, freq = np.unique(counts, return_counts=True)
     edges = int(vals[np.argmax(freq)])
+    share = float(freq.max() / counts.size)
     pitch = np.array([np.median(p[a + 1:b]) for a, b in zip(gaps[:-1], gaps[1:])])
     teeth = int(np.round(np.median(rev_t / pitch)))
-    gap_pitches = float(np.median(p[gaps] / nb[gaps]))
+    gap_rev = p[gaps[1:]] / nb[gaps[1:]]  # the gap closing each revolution, in pitches
+    gap_pitches = float(np.median(gap_rev[counts == edges]))
+    more = counts == edges + 1
+    if more.any() and abs(np.median(gap_rev[more]) - (gap_pitches - 1.0)) < 0.5:
+        # some revolutions have one edge more and a gap one pitch shorter: the tooth beside
+        # the gap is usually missed (attenuated), so the wheel has one tooth more
+        edges, gap_pitches = edges + 1, float(np.median(gap_rev[more]))
+        share = float(np.mean(more | (counts == edges - 1)))
     missing = teeth - edges
     if teeth < 8 or not 1 <= missing <= teeth // 4:
         return None
-    return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), float(freq.max() / counts.size))
+    return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), share)
+
+
+def _neighbour_pitch(p, w=4):
+    """Median of the ``2 w`` periods around each period (the local pitch)."""
+    pad = np.pad(p, w, mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * w + 1)
+    return np.median(np.delete(win, w, axis=1), axis=1)
+
+
+def merge_split_teeth(t_s, fraction: float = 0.6) -> tuple[np.ndarray, int]:
+    """Merge the two edges of a split tooth beside the gap into one, at their midpoint.
+
+    A pair of edges closer than ``fraction`` of the local pitch (median of the periods
+    around it) counts as one split tooth only when it borders the gap (the period just
+    before or after the pair is longer than 1.4 local pitches); anywhere else it is left
+    for the synchronisation to flag. Returns the edge times and the number of pairs merged.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.size < 16:
+        return t, 0
+    p = np.diff(t)
+    nb = _neighbour_pitch(p)
+    gap = p > 1.4 * nb
+    short = p < fraction * nb
+    nxt = np.concatenate([gap[1:], [False]])
+    prv = np.concatenate([[False], gap[:-1]])
+    pair = np.flatnonzero(short & (nxt | prv))  # period i: edges i and i + 1
+    if pair.size == 0:
+        return t, 0
+    out = t.copy()
+    out[pair] = 0.5 * (t[pair] + t[pair + 1])
+    return np.delete(out, pair + 1), int(pair.size)
 
 
 def find_gaps(t_s, missing: int = 2, ratio: float | None = None) -> np.ndarray:

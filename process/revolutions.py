@@ -71,8 +71,10 @@ class Revolutions:
             theta = (360.0 * index[i:j, None] + mark_deg[None, :]).ravel()
             ticks = self.mark_ticks[i:j].ravel()
             t = ticks / timebase_hz
-            if ticks.min() < 0:  # a valid revolution without one mark (a tooth wheel's tooth beside the gap)
-                theta, t = theta[ticks >= 0], t[ticks >= 0]
+            # marks not seen (-1: a tooth wheel's tooth beside the gap) or not used (NaN angle)
+            use = (ticks >= 0) & np.isfinite(theta)
+            if not use.all():
+                theta, t = theta[use], t[use]
             yield r, int(index[j - 1]), theta, t
             i = j
 

@@ -44,6 +44,7 @@ from ..recording.blocks import ToothBlock
 from .calibration import EncoderCalibration
 from .edges import _unwrap
 from .kinematics import KinematicsState, kinematics_init
+from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
 from .state import evolve
 
@@ -391,7 +392,8 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
 
 
 def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2,
-                          step_deg: float | None = None, timer_hz: float) -> KinematicsState:
+                          step_deg: float | None = None, timer_hz: float,
+                          skip_beside_gap: bool = False) -> KinematicsState:
     """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).
 
     Parameters
@@ -401,9 +403,14 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
         nominal pitch ``360 / teeth``.
     step_deg : float, optional
         Uniform grid step; default the nominal pitch (6 deg on a 60-2 wheel, 60 samples
-        per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist).
+        per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist), halved
+        until the grid has more than 36 samples per revolution (5 deg on a 36-1 wheel).
     timer_hz : float
         The tooth timer's frequency (``ToothBlock.timer_hz``).
+    skip_beside_gap : bool
+        Leave out the last tooth before the gap as a node: on wheels whose tooth beside the
+        gap is attenuated or moves from revolution to revolution (gap ratios that vary) its
+        edge time says little about the crank angle; the cubic then bridges one pitch more.
 
     Notes
     -----
@@ -416,6 +423,8 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
     """
     pitch = 360.0 / teeth
     step = pitch if step_deg is None else float(step_deg)
+    while step_deg is None and 360.0 / step <= 2 * ORDER_FILTER_CUTOFF_ORDER:  # e.g. 36-1: 5 deg, not 10
+        step /= 2.0
     if calibration is None:
         tooth_deg = np.arange(teeth - missing) * pitch
     else:
@@ -423,4 +432,9 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
         if tooth_deg.shape != (teeth - missing,):
             raise ValueError(f"calibration has {tooth_deg.shape[0]} teeth, the wheel {teeth - missing}")
     table = EncoderCalibration(mark_deg=tooth_deg, source="tooth angles")
-    return kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)
+    state = kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)
+    if skip_beside_gap:
+        mark_deg = state.mark_deg.copy()
+        mark_deg[-1] = np.nan  # runs() drops nodes without an angle
+        state = evolve(state, mark_deg=mark_deg)
+    return state

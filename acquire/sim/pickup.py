@@ -199,12 +199,13 @@ def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz
         k = kc + dk
         shift, height = _tooth_layout(cfg, k, gap_ratio, rev0)
         centre = cfg.first_tooth_deg + pitch * (k - shift)
-        humps = ((-0.22, 0.22) if cfg.split else (0.0,))
-        for off in humps:
-            u = ang - (centre + off * pitch * np.where(height < 1.0, 1.0, 0.0))
-            g = height * np.exp(-0.5 * (u / sig) ** 2)
+        split = cfg.split & (height > 0.0) & (height < 1.0)
+        for off in ((-0.25, 0.25) if cfg.split else (0.0,)):
+            w_deg = np.where(split, 0.5 * sig, sig)  # the split tooth: two narrow humps
+            u = ang - (centre + off * pitch * split)
+            g = height * np.exp(-0.5 * (u / w_deg) ** 2)
             h += g
-            dh += -u / sig**2 * g
+            dh += -u / w_deg**2 * g * (w_deg / sig)  # humps of the same slope as a full tooth
     drift = 1.0 + cfg.drift_rel * np.sin(2 * np.pi * ts / cfg.drift_period_s)
     if cfg.kind == "inductive":
         # full tooth peaks at +-amplitude_v at reference_rpm: max |dh/dtheta| = 1 / (s sqrt(e))
