@@ -202,6 +202,9 @@ def _check_sampled(name, t):
                     f"> 0 and < {min(lvl, 1.0 - lvl):g} (the distance of auto_level from 0 and 1)")
         if "auto_window_s" in t:
             _number(where, t, "auto_window_s", 0.0, math.inf, "> 0 s (a few tooth pitches at the lowest speed)")
+    if "merge_split_teeth" in t and not isinstance(t["merge_split_teeth"], bool):
+        raise SourceError(f"mapping: {where}.merge_split_teeth = {t['merge_split_teeth']!r}; it must be "
+                          "true or false")
     for key in ("teeth", "missing"):
         if key in t and (isinstance(t[key], bool) or not isinstance(t[key], int)):
             raise SourceError(f"mapping: {where}.{key} = {t[key]!r}; it must be an integer")

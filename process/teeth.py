@@ -276,22 +276,27 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2)
         return f"{p} teeth lost (sequence gap)"
     if code == FLAG:
         return (f"gap flag at tooth {p}, where the count expects no gap" if p else
-                "no gap flag at tooth 0, where the count expects the gap")
+                "no gap flag at tooth 0, where the count expects the gap: an edge too many or missed in "
+                "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
+                + wheel)
     if code == RATIO:
         if p:
             return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
                     f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
                     f"the wheel is not {wheel}")
         return (f"interval ratio {x:.2f} at tooth 0 is not a gap (a {wheel} gap is {lo:.1f}-{hi:.1f}): "
-                "one edge too many in this revolution (noise or a split tooth beside the gap: raise the "
+                "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
                 "thresholds or auto_hysteresis), or the wheel is not " + wheel)
     if code == GLITCH:
         if p <= 1 or p == n_rev - 1:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
                     f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
                     f"attenuated tooth there) and that the wheel is {wheel}")
-        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra or "
-                "displaced edge: noise through the hysteresis, raise it)")
+        if x > 1.0:
+            return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an edge missed "
+                    "before it: a tooth too small for the thresholds, lower them; or a displaced edge)")
+        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise "
+                "through the hysteresis, raise it; or a displaced edge)")
     if code == NONINC:
         return f"non-increasing tooth times at tooth {p}"
     if code == SLIP:
