@@ -11,7 +11,12 @@ around ``level`` without reaching ``high`` cannot make extra edges.
 :func:`tooth_block` / :func:`counter_block` turn edge times into the same raw blocks the
 counter and CAN paths produce (ticks of a stated timebase), so processing is unchanged.
 
-The kernel carries its state between calls (``state`` in, state out), so a long
+:func:`extract_edges_auto` derives the thresholds from the signal's running range
+instead (an inductive pickup's amplitude follows the speed), :func:`detect_wheel` finds
+teeth and missing teeth from the edge periods and :func:`merge_split_teeth` joins the two
+edges of a split tooth beside the gap.
+
+The kernels carry their state between calls (``state`` in, state out), so a long
 recording can be processed in chunks with the same result as in one piece.
 """
 

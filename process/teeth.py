@@ -9,7 +9,7 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
 * unwraps the timer into int64 ticks since the first tooth (wrap-safe);
 * finds the gap twice, independently: from the ``gap`` flags the device sends, and from
   the interval ratio (the interval into the first tooth after the gap is ``missing + 1``
-  = 3 pitches, so ``dt[i] / dt[i-1] > GAP_RATIO`` = 2);
+  = 3 pitches, so ``dt[i] / dt[i-1] > 1 + missing / 2`` = 2, :func:`gap_ratio`);
 * synchronises on the first tooth where both agree, and from then on counts teeth by
   their sequence numbers: revolution ``r`` holds the teeth ``seq0 + 58 r .. + 57``
   (tooth 0 = the first tooth after the gap) and ends at the next tooth 0;
@@ -21,6 +21,10 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
   tooth 0 touches the revolutions on both sides of it; any other fault, exactly one.
 * resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
   missed or added an edge): the revolutions around the slip are flagged.
+* tolerates real wheels beside the gap: the ratios at the last tooth before the gap, at
+  tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (5/3) from nominal, and a revolution
+  whose gap comes one edge early, one pitch longer, with no other fault, is kept without
+  its last tooth (an attenuated tooth that gave no edge; ``mark_ticks`` holds -1 there).
 
 The output is a :class:`~crankpress.process.revolutions.Revolutions` with
 ``mark_ticks[i, p]`` the time of tooth ``p`` (int64 ticks since the first tooth), so the
