@@ -16,7 +16,7 @@ import pytest
 from crankpress.acquire.import_map import build_blocks, load_map
 from crankpress.acquire.sampled_edges import AutoEdgeState, extract_edges_auto
 from crankpress.acquire.sim.config import SimConfig
-from crankpress.acquire.sim.pickup import PickupConfig, pickup_from_truth, pickup_signal, ramp_kinematics
+from crankpress.acquire.sim.pickup import PickupConfig, adc_codes, pickup_from_truth, pickup_signal, ramp_kinematics
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.process.kinematics import kinematics_flush, kinematics_step
@@ -297,3 +297,28 @@ def test_mapping_that_disagrees_with_the_wheel(tmp_path, capsys):
     m.write_text(base + "auto_level = 0.5\nauto_hysteresis = 0.6\n")
     assert main(["import", str(csv), "--map", str(m), "-o", str(tmp_path / "x.mcap"), "-q"]) == 2
     assert "auto_hysteresis" in capsys.readouterr().err
+
+
+def test_hall_pickup_as_int16_tdms_channel(tmp_path):
+    """A Hall pickup (amplitude independent of speed) logged as raw int16 ADC codes in TDMS:
+    the automatic thresholds work on codes as on volts; rising edges."""
+    nptdms = pytest.importorskip("nptdms")
+    th, t, om = ramp_kinematics(900.0, 2400.0, 0.8)
+    cfg = PickupConfig(kind="hall", attenuation=0.7, amplitude_v=4.0, offset_v=0.5, noise_v=0.02, seed=9)
+    sig = pickup_signal(th, t, om, cfg, 50e3)
+    codes, _ = adc_codes(sig.volts)
+    path = tmp_path / "wheel.tdms"
+    with nptdms.TdmsWriter(str(path)) as w:
+        w.write_segment([nptdms.ChannelObject("ADC", "Hall", codes, {"wf_increment": 1.0 / 50e3})])
+    m = tmp_path / "wheel.toml"
+    m.write_text('[sampled.crank]\ngroup = "ADC"\nchannel = "Hall"\n')
+    out = tmp_path / "wheel.mcap"
+    assert main(["import", str(path), "--map", str(m), "-o", str(out), "-q"]) == 0
+    blocks = open_recording(out).blocks("/raw/teeth/crank")
+    assert (blocks[0].teeth, blocks[0].missing) == (60, 2)
+    st, outs = revolutions(blocks)
+    valid = cat(outs, "valid")
+    assert valid.size >= 15 and valid.mean() >= 0.95
+    # a Hall edge is timed on the flank (mid-height), a fixed angle before the tooth centre
+    # for full teeth: the speed is unaffected
+    assert speed_error(outs, blocks, sig, t, om) < 0.2
