@@ -55,15 +55,14 @@ from .state import evolve
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
            "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
 
-#: An interval longer than this factor times the previous one is the gap (3x nominal) of a
-#: 60-2 wheel; in general ``1 + missing / 2`` (:func:`gap_ratio`).
+#: An interval longer than this factor times the previous one is the gap (3x nominal).
 GAP_RATIO = 2.0
 
 
 def gap_ratio(missing: int) -> float:
-    """Interval ratio above which a tooth follows the gap: ``1 + missing / 2`` (2 on 60-2,
-    1.5 on 36-1, whose nominal gap ratios are 3 and 2)."""
-    return 1.0 + missing / 2.0
+    """The gap threshold of a wheel with ``missing`` teeth: halfway between a tooth pitch
+    and the gap's ``missing + 1`` pitches (:data:`GAP_RATIO` on a 60-2 wheel, 1.5 on a 36-1)."""
+    return 1.0 + 0.5 * missing
 #: An interval ratio further than this factor from its expected value is a glitch.
 GLITCH_RATIO = 1.5
 #: Beside the gap (the last tooth before it, tooth 0 and tooth 1) the teeth of real wheels
