@@ -75,7 +75,12 @@ class Revolutions:
             while j < n and valid[j] and index[j] == index[j - 1] + 1:
                 j += 1
             theta = (360.0 * index[i:j, None] + mark_deg[None, :]).ravel()
-            t = (self.mark_ticks[i:j] / timebase_hz).ravel()
+            ticks = self.mark_ticks[i:j].ravel()
+            t = ticks / timebase_hz
+            # marks not seen (-1: a tooth wheel's tooth beside the gap) or not used (NaN angle)
+            use = (ticks >= 0) & np.isfinite(theta)
+            if not use.all():
+                theta, t = theta[use], t[use]
             yield r, int(index[j - 1]), theta, t
             i = j
 

@@ -9,7 +9,7 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
 * unwraps the timer into int64 ticks since the first tooth (wrap-safe);
 * finds the gap twice, independently: from the ``gap`` flags the device sends, and from
   the interval ratio (the interval into the first tooth after the gap is ``missing + 1``
-  = 3 pitches, so ``dt[i] / dt[i-1] > GAP_RATIO`` = 2);
+  = 3 pitches, so ``dt[i] / dt[i-1] > 1 + missing / 2`` = 2, :func:`gap_ratio`);
 * synchronises on the first tooth where both agree, and from then on counts teeth by
   their sequence numbers: revolution ``r`` holds the teeth ``seq0 + 58 r .. + 57``
   (tooth 0 = the first tooth after the gap) and ends at the next tooth 0;
@@ -21,6 +21,10 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
   tooth 0 touches the revolutions on both sides of it; any other fault, exactly one.
 * resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
   missed or added an edge): the revolutions around the slip are flagged.
+* tolerates real wheels beside the gap: the ratios at the last tooth before the gap, at
+  tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (5/3) from nominal, and a revolution
+  whose gap comes one edge early, one pitch longer, with no other fault, is kept without
+  its last tooth (an attenuated tooth that gave no edge; ``mark_ticks`` holds -1 there).
 
 The output is a :class:`~crankpress.process.revolutions.Revolutions` with
 ``mark_ticks[i, p]`` the time of tooth ``p`` (int64 ticks since the first tooth), so the
@@ -44,11 +48,12 @@ from ..recording.blocks import ToothBlock
 from .calibration import EncoderCalibration
 from .edges import _unwrap
 from .kinematics import KinematicsState, kinematics_init
+from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
 from .state import evolve
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
-           "GAP_RATIO", "GLITCH_RATIO", "ToothStreamError"]
+           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
 
 #: An interval longer than this factor times the previous one is the gap (3x nominal).
 GAP_RATIO = 2.0
@@ -60,12 +65,17 @@ def gap_ratio(missing: int) -> float:
     return 1.0 + 0.5 * missing
 #: An interval ratio further than this factor from its expected value is a glitch.
 GLITCH_RATIO = 1.5
+#: Beside the gap (the last tooth before it, tooth 0 and tooth 1) the teeth of real wheels
+#: are machined or magnetised differently: their ratios may lie this factor from nominal
+#: (a 60-2 gap ratio of 1.8-5 instead of 3).
+GAP_TOLERANCE = 5.0 / 3.0
 
 # fault codes of a revolution (the first fault found is reported)
 OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
-# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution
-C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS = range(10)
-N_CARRY = 10
+# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution, counts of
+# slips and of revolutions kept without the tooth beside the gap
+C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE = range(11)
+N_CARRY = 11
 
 
 class ToothStreamError(ValueError):
@@ -107,6 +117,11 @@ class TeethState:
         """Resynchronisations so far (the wheel count slipped)."""
         return int(self.carry[C_SLIPS])
 
+    @property
+    def missed_beside_gap(self) -> int:
+        """Revolutions kept although the tooth before the gap gave no edge."""
+        return int(self.carry[C_BESIDE])
+
 
 def _fresh_carry() -> np.ndarray:
     c = np.zeros(N_CARRY, np.int64)
@@ -122,7 +137,7 @@ def teeth_init(teeth: int = 60, missing: int = 2) -> TeethState:
 
 
 @numba.njit(cache=True)
-def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, gap_ratio, glitch_ratio):
+def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio):
     """Fault code of one tooth at wheel position ``p`` (0 = first after the gap)."""
     if have_ratio and d1 <= 0:
         return NONINC
@@ -132,12 +147,15 @@ def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, gap_ratio, glitch_ratio
         if (ratio > gap_ratio) != (p == 0):
             return RATIO
         e = 1.0
+        tol = glitch_ratio
         if p == 0:
             e = n_missing + 1.0
         elif p == 1:
             e = 1.0 / (n_missing + 1.0)
+        if p <= 1 or p == n_rev - 1:
+            tol = max(glitch_ratio, GAP_TOLERANCE)
         x = ratio / e
-        if x > glitch_ratio or x < 1.0 / glitch_ratio:
+        if x > tol or x < 1.0 / tol:
             return GLITCH
     return OK
 
@@ -207,9 +225,20 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
             rel = s - c[C_SEQ0]
             r = rel // n_rev
             p = rel - r * n_rev
-            f = _tooth_fault(p, g, have, ratio, d1, n_missing, gap_ratio, glitch_ratio)
+            f = _tooth_fault(p, g, have, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio)
             slip = p != 0 and g == 1 and have and d1 > 0 and ratio > gap_ratio
-            if slip:  # a gap where the count says none: the wheel count slipped
+            beside = slip and p == n_rev - 1 and c[C_CODE] == OK
+            if beside and ratio / (n_missing + 2.0) < GAP_TOLERANCE and ratio / (n_missing + 2.0) > 1.0 / GAP_TOLERANCE:
+                # one edge short and a gap one pitch too long: the tooth before the gap gave
+                # no edge (attenuated); keep the revolution without it
+                c[C_BESIDE] += 1
+                n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr, n_have, marks)
+                new_rev = c[C_REV] + 1
+                c[C_SEQ0] = s - n_rev * new_rev
+                _open(c, cx, row, new_rev, OK, 0, 0.0)
+                row[0] = t
+                c[C_NHAVE] = 1
+            elif slip:  # a gap where the count says none: the wheel count slipped
                 c[C_SLIPS] += 1
                 if c[C_CODE] == OK:
                     c[C_CODE], c[C_POS], cx[0] = SLIP, p, ratio
@@ -241,22 +270,42 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
     return n_out
 
 
-def teeth_reason(code: int, p: int, x: float, n_rev: int = 58) -> str:
-    """Text of a revolution fault code (as in ``Revolutions.reasons``)."""
+def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2) -> str:
+    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen, where,
+    and what to change (docs/importing.md, "Real crank wheels")."""
+    wheel = f"{n_rev + missing}-{missing}"
+    lo, hi = (missing + 1) / GAP_TOLERANCE, (missing + 1) * GAP_TOLERANCE
     if code == LOST:
         return f"{p} teeth lost (sequence gap)"
     if code == FLAG:
         return (f"gap flag at tooth {p}, where the count expects no gap" if p else
-                "no gap flag at tooth 0, where the count expects the gap")
+                "no gap flag at tooth 0, where the count expects the gap: an edge too many or missed in "
+                "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
+                + wheel)
     if code == RATIO:
-        return (f"interval ratio {x:.2f} at tooth {p} looks like the gap" if p else
-                f"interval ratio {x:.2f} at tooth 0 is not a gap (expected ~3)")
+        if p:
+            return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
+                    f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
+                    f"the wheel is not {wheel}")
+        return (f"interval ratio {x:.2f} at tooth 0 is not a gap (a {wheel} gap is {lo:.1f}-{hi:.1f}): "
+                "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
+                "thresholds or auto_hysteresis), or the wheel is not " + wheel)
     if code == GLITCH:
-        return f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio"
+        if p <= 1 or p == n_rev - 1:
+            return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
+                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
+                    f"attenuated tooth there) and that the wheel is {wheel}")
+        if x > 1.0:
+            return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an edge missed "
+                    "before it: a tooth too small for the thresholds, lower them; or a displaced edge)")
+        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise "
+                "through the hysteresis, raise it; or a displaced edge)")
     if code == NONINC:
         return f"non-increasing tooth times at tooth {p}"
     if code == SLIP:
-        return f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised"
+        return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
+                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution: check the "
+                f"thresholds, and that the mapping's teeth/missing ({wheel}) match the wheel)")
     return ""
 
 
@@ -337,7 +386,8 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     m = _sync_teeth(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), state.missing,
                     gap_ratio(state.missing), GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
                     n_have, marks)
-    reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev))
+    reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev,
+                                                 state.missing))
                     for i in range(m) if code[i] != OK)
     out = Revolutions(index=index[:m], start_ticks=start[:m], end_ticks=stop[:m],
                       mark_ticks=marks[:m], valid=code[:m] == OK, n_marks=n_have[:m],
@@ -350,7 +400,8 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
 
 
 def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2,
-                          step_deg: float | None = None, timer_hz: float) -> KinematicsState:
+                          step_deg: float | None = None, timer_hz: float,
+                          skip_beside_gap: bool = False) -> KinematicsState:
     """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).
 
     Parameters
@@ -360,9 +411,14 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
         nominal pitch ``360 / teeth``.
     step_deg : float, optional
         Uniform grid step; default the nominal pitch (6 deg on a 60-2 wheel, 60 samples
-        per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist).
+        per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist), halved
+        until the grid has more than 36 samples per revolution (5 deg on a 36-1 wheel).
     timer_hz : float
         The tooth timer's frequency (``ToothBlock.timer_hz``).
+    skip_beside_gap : bool
+        Leave out the last tooth before the gap as a node: on wheels whose tooth beside the
+        gap is attenuated or moves from revolution to revolution (gap ratios that vary) its
+        edge time says little about the crank angle; the cubic then bridges one pitch more.
 
     Notes
     -----
@@ -375,6 +431,8 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
     """
     pitch = 360.0 / teeth
     step = pitch if step_deg is None else float(step_deg)
+    while step_deg is None and 360.0 / step <= 2 * ORDER_FILTER_CUTOFF_ORDER:  # e.g. 36-1: 5 deg, not 10
+        step /= 2.0
     if calibration is None:
         tooth_deg = np.arange(teeth - missing) * pitch
     else:
@@ -382,4 +440,9 @@ def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2
         if tooth_deg.shape != (teeth - missing,):
             raise ValueError(f"calibration has {tooth_deg.shape[0]} teeth, the wheel {teeth - missing}")
     table = EncoderCalibration(mark_deg=tooth_deg, source="tooth angles")
-    return kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)
+    state = kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)
+    if skip_beside_gap:
+        mark_deg = state.mark_deg.copy()
+        mark_deg[-1] = np.nan  # runs() drops nodes without an angle
+        state = evolve(state, mark_deg=mark_deg)
+    return state
