@@ -24,6 +24,9 @@ from .derived import pressure_provenance, write_derived
 from .pipeline import PipelineConfig, PressureChannelError, recording_kind, run
 
 ADC_TOPIC = "/raw/adc"
+#: Sources whose tooth wheel is a sampled pickup signal: the tooth before the gap is left out
+#: of the angle map (PipelineConfig.skip_tooth_beside_gap).
+SAMPLED_WHEEL_SOURCES = ("tdms", "csv")
 RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", ADC_TOPIC]
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
@@ -68,8 +71,10 @@ def tooth_config(config: PipelineConfig, metadata: dict, topics: list) -> Pipeli
     reference tooth's angle from the ``engine`` metadata's ``tdc_offset_deg`` (None when
     absent: the wheel frame)."""
     offset = metadata.get("engine", {}).get("tdc_offset_deg")
+    source = metadata.get("source", {}).get("name") if isinstance(metadata.get("source"), dict) else None
     return replace(config, with_pressure=ADC_TOPIC in topics,
-                   tdc_offset_deg=None if offset is None else float(offset))
+                   tdc_offset_deg=None if offset is None else float(offset),
+                   skip_tooth_beside_gap=source in SAMPLED_WHEEL_SOURCES)
 
 
 def _with_progress(blocks, bar):

@@ -38,6 +38,8 @@ import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from ..engine import EngineGeometry
 from ..recording import blocks as B
 from .calibration import EncoderCalibration
@@ -124,6 +126,10 @@ class PipelineConfig:
         The reference (the 1 ppr index, or the wheel's first tooth after the gap) lies this
         many crank deg after the firing TDC of cylinder 1 (the engine description's
         ``tdc_offset_deg``). None = not known: the tooth path stays in the wheel frame.
+    skip_tooth_beside_gap : bool
+        Tooth path: leave the last tooth before the gap out of the angle map (kinematics
+        and pressure). On sampled pickups it is often attenuated or moves from revolution
+        to revolution, and as a node it costs ~60x the speed error (docs/importing.md).
     pegging_method : {"auto", "manifold", "polytropic", "fixed"}
         How the piezo channels are pegged (:class:`~crankpress.process.cycles.CyclesConfig`):
         "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit.
@@ -152,6 +158,7 @@ class PipelineConfig:
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
     tdc_offset_deg: float | None = 0.0
+    skip_tooth_beside_gap: bool = False
     counters: CounterOrigin = field(default_factory=CounterOrigin)
     pegging_method: str = "auto"
     polytropic_n: float | None = 1.32
@@ -363,6 +370,9 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock, out: list):
     if teeth_state is None:
         teeth_state = teeth_init(block.teeth, block.missing)
         table = tooth_mark_table(cfg.calibration, block.teeth, block.missing, cfg.tdc_offset_deg)
+        if cfg.skip_tooth_beside_gap:  # no node for it: Revolutions.runs drops marks without an angle
+            table = EncoderCalibration(mark_deg=np.where(np.arange(table.ppr) == table.ppr - 1, np.nan,
+                                                         table.mark_deg), source=table.source)
         kin = kinematics_init(table, ppr=table.ppr, step_deg=kinematics_step_deg(block.teeth),
                               timebase_hz=block.timer_hz)
         if state.pressure is not None:
