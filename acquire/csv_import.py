@@ -1,31 +1,58 @@
-"""Import sampled signals from CSV (a time column plus signal columns) via a mapping.
+"""Import text and CSV exports (scopes, DAQ software, logic analysers) through a mapping.
 
-``crankpress import SCOPE.csv --map MAP.toml -o OUT.mcap``: each ``[sampled.<name>]``
-table of the mapping names a ``column``; the sample rate comes from the ``[csv]``
-table's ``time_column`` (s; must be uniform within 1 %) or ``sample_rate_hz``. Edges are
-extracted as for TDMS (:mod:`crankpress.acquire.sampled_edges`).
+``crankpress import EXPORT.txt --map MAP.toml -o OUT.mcap`` (``.csv``, ``.tsv``, ``.txt``).
+The file is a table of numeric columns (:class:`~crankpress.acquire.text_table.TextTable`:
+delimiter detected or given, header row or ``[csv] columns``, decimal comma), read in
+blocks of rows. The mapping's roles:
+
+* ``[analog.channels.<role>] column = "Pressure [V]"``: float samples of a uniformly
+  sampled column, recorded losslessly as float64 (or quantised to int16 codes when the
+  table gives ``quantise_step``), streamed block by block;
+* ``[sampled.<name>] column = ...``: a sampled pulse or tooth signal, edges extracted as
+  for TDMS (the column is held in memory, 8 bytes a row);
+* ``[counters.<rev|deg>] column = ...``: integer counter ticks, one row per edge (empty
+  cells after the last edge of a shorter train are allowed);
+* ``[edges.<name>] column = "Channel 0"``: a logic analyser's edge list, rows of the time
+  of a change and the 0/1 levels (in this file, or in ``file = ...`` beside it); every
+  0 -> 1 change is an edge of a tooth wheel (``kind = "teeth"``) or an encoder train
+  (``kind = "encoder"``, name ``rev`` or ``deg``).
+
+Times count from the first data row of the imported file. Sampled data (analogue roles,
+``[sampled.*]``) need a uniform sample rate: ``[csv] sample_rate_hz``, or the
+``time_column`` (in ``time_unit``), whose steps must stay within 1 % of the rate it gives
+over its first rows; the first line that departs is named.
 """
 
 from __future__ import annotations
 
-import warnings
+import heapq
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, MappedFileSource, build_blocks, load_map
+from .import_map import ImportMap, MappedFileSource, analog_column, build_blocks, load_map, scaling_source
+from .sampled_edges import counter_block, find_gaps, tooth_block
 from .sources import SourceError
+from .text_table import TextTable
 
 __all__ = ["CsvSource"]
 
+#: Time units of ``[csv] time_unit`` -> seconds.
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: Rows of the time column from which the sample rate is taken (a fixed count: the rate does
+#: not depend on how the file is cut into blocks).
+RATE_ROWS = 100_001
+_UNIFORM_TOL = 0.01
+
 
 class CsvSource(MappedFileSource):
-    """A CSV file of sampled signals as a source."""
+    """A text or CSV export as a source of raw blocks (see the module docstring)."""
 
     name = "csv"
-    suffixes = (".csv",)
-    description = "CSV of sampled pulse or tooth signals, columns mapped by --map"
+    suffixes = (".csv", ".tsv", ".txt")
+    description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv",)
 
     def __init__(self, path, mapping, *, block_s: float = 0.1):
@@ -34,44 +61,281 @@ class CsvSource(MappedFileSource):
             raise SourceError(f"{self.path}: no such file")
         self.map = mapping if isinstance(mapping, ImportMap) else load_map(mapping)
         self.block_s = block_s
-        delim = self.map.csv.get("delimiter", ",")
+        c = self.map.csv
         if self.path.stat().st_size == 0:
-            raise SourceError(f"{self.path}: the CSV file is empty")
-        try:
-            with warnings.catch_warnings():  # numpy warns of a file without rows; reported below
-                warnings.simplefilter("ignore", UserWarning)
-                self._data = np.genfromtxt(self.path, delimiter=delim, names=True, dtype=np.float64)
-        except (ValueError, IndexError) as exc:  # IndexError: numpy on a file of blank lines
-            raise SourceError(f"{self.path}: cannot be read as CSV: {exc}") from exc
-        if self._data.size == 0 or self._data.dtype.names is None:
-            raise SourceError(f"{self.path}: the CSV file holds no data rows")
-        self._data = np.atleast_1d(self._data)
+            raise SourceError(f"{self.path}: the file is empty")
+        self.table = self._table(self.path)
+        unit = c.get("time_unit", "s")
+        if unit not in TIME_UNITS:
+            raise SourceError(f"mapping: csv.time_unit = {unit!r}; use one of {', '.join(TIME_UNITS)}")
+        self.time_scale = TIME_UNITS[unit]
+        self.time_column = c.get("time_column")
+        for where, t in self.map.entries():
+            if "column" not in t:
+                raise SourceError(f"mapping: [{where}] needs column for a text/CSV file")
+            if not t.get("file"):
+                self.table.index(t["column"], where)
+        if self.time_column is not None:
+            self.table.index(self.time_column, "csv.time_column")
+        self.edge_tables = {name: self._edge_table(name, t) for name, t in self.map.edges.items() if t.get("file")}
+        if self.map.edges and self.time_column is None:
+            raise SourceError("mapping: [edges.*] need the time of each row: [csv] time_column = \"...\"")
+        self.t_first_s = None
+        self._fs = None
+        sampled_roles = self.map.analog_channels or self.map.sampled
+        if sampled_roles:
+            self._fs = self._sample_rate()
+        elif self.time_column is not None:
+            head = self._head_time()
+            self.t_first_s = float(head[0]) if head.size else 0.0
+        self.duration_s = None
+
+    # -- layout ----------------------------------------------------------------
+    def _table(self, path: Path) -> TextTable:
+        c = self.map.csv
+        return TextTable(path, delimiter=c.get("delimiter"), columns=c.get("columns"), decimal=c.get("decimal", "."),
+                         skip_rows=c.get("skip_rows", 0), chunk_rows=c.get("chunk_rows", 65536))
+
+    def _edge_table(self, name: str, t: dict) -> TextTable:
+        p = Path(t["file"])
+        p = p if p.is_absolute() else self.path.parent / p
+        if not p.is_file():
+            raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: no such file {p}")
+        table = self._table(p)
+        table.index(t["column"], f"edges.{name}")
+        if self.time_column is None:
+            raise SourceError(f"mapping: edges.{name} needs [csv] time_column (the time of each row)")
+        table.index(self.time_column, "csv.time_column")
+        return table
+
+    def _head_time(self) -> np.ndarray:
+        got, n = [], 0
+        for _, d in self.table.chunks([self.time_column]):
+            got.append(d[self.time_column])
+            n += got[-1].shape[0]
+            if n >= RATE_ROWS:
+                break
+        t = np.concatenate(got)[:RATE_ROWS] if got else np.zeros(0)
+        return t * self.time_scale
+
+    def _sample_rate(self) -> float:
         fs = self.map.csv.get("sample_rate_hz")
-        tcol = self.map.csv.get("time_column")
-        if fs is None and tcol is not None:
-            t = self._column("csv.time_column", tcol)
-            dt = np.diff(t)
-            if dt.size == 0 or dt.min() <= 0 or (dt.max() - dt.min()) > 0.01 * dt.mean():
-                raise SourceError(f"{self.path}: time column {tcol!r} is not uniformly increasing")
-            fs = 1.0 / float(np.mean(dt))
-        self._fs = fs
+        if fs is not None:
+            if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
+                raise SourceError(f"mapping: csv.sample_rate_hz = {fs!r}; it must be a number > 0 Hz")
+            if self.time_column is not None:
+                t = self._head_time()
+                self.t_first_s = float(t[0]) if t.size else 0.0
+            return float(fs)
+        if self.time_column is None:
+            raise SourceError("mapping: sampled columns need a sample rate: [csv] time_column = \"...\" or "
+                              "sample_rate_hz = ...")
+        t = self._head_time()
+        if t.size < 2:
+            raise SourceError(f"{self.path}: time column {self.time_column!r} has {t.size} row(s); at least 2 are "
+                              "needed for the sample rate")
+        self.t_first_s = float(t[0])
+        span = float(t[-1] - t[0])
+        if not span > 0:
+            raise SourceError(f"{self.path}: time column {self.time_column!r} does not increase over its first "
+                              f"{t.size} rows")
+        return (t.size - 1) / span
 
-    def _column(self, where, name):
-        names = self._data.dtype.names
-        if name not in names:
-            raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; "
-                              f"columns: {', '.join(names)}")
-        return np.asarray(self._data[name], dtype=np.float64)
-
-    def _read(self, where, table):
-        if "column" not in table:
-            raise SourceError(f"mapping: [{where}] needs column for a CSV file")
-        return self._column(where, table["column"]), {}, self._fs
-
+    # -- source contract ---------------------------------------------------------
     def metadata(self) -> dict:
-        return {"csv": {"file": self.path.name, "mapping": self.map.text}}
+        chans = {}
+        for role, t in self.map.analog_channels.items():
+            stored = (f"int16 codes (quantised, step {t['quantise_step']})" if "quantise_step" in t
+                      else "float64 samples")
+            chans[role] = {"column": t["column"], "scaling": scaling_source(t, {}), "stored": stored}
+        return {"csv": {"file": self.path.name, "delimiter": self.table.delimiter_name,
+                        "decimal": self.table.decimal, "columns": self.table.columns,
+                        "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
+                        "time_column": self.time_column, "analog": chans, "mapping": self.map.text}}
 
     def blocks(self) -> Iterator:
-        if self.map.counters or self.map.analog_channels:
-            raise SourceError("a CSV import maps only [sampled.*] signals")
-        yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path))
+        streams = [self._whole_column_blocks(), self._main_stream()]
+        streams += [self._edge_file_stream(name, table) for name, table in self.edge_tables.items()]
+        yield from heapq.merge(*streams, key=lambda b: b.time_s)
+
+    # -- counters and sampled signals: whole columns, through the shared builder --------
+    def _whole_column_blocks(self) -> list:
+        m = self.map
+        if not (m.counters or m.sampled):
+            return []
+        names = [t["column"] for t in (*m.counters.values(), *m.sampled.values())]
+        counters = {t["column"] for t in m.counters.values()}
+        cols = self.table.read(names, allow_empty=counters)
+
+        def read(where, table):
+            v = cols[table["column"]]
+            if where.startswith("counters."):
+                v = v[~np.isnan(v)]
+                bad = (v != np.floor(v)) | (v < 0) | (v >= 2.0**32)
+                if bad.any():
+                    raise SourceError(f"{self.path}: {where}: column {table['column']!r} holds {v[bad][0]!r}; "
+                                      "counter ticks must be whole numbers 0 .. 2**32 - 1")
+                v = v.astype(np.uint32)
+            if v.size == 0:
+                raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty")
+            return v, {}, self._fs
+
+        return build_blocks(ImportMap(counters=m.counters, sampled=m.sampled), read, block_s=self.block_s,
+                            origin=str(self.path))
+
+    # -- the streamed part: analogue samples and edge lists of the imported file ----------
+    def _main_stream(self) -> Iterator:
+        m = self.map
+        in_file = {n: t for n, t in m.edges.items() if not t.get("file")}
+        if not (m.analog_channels or in_file):
+            return
+        names = [t["column"] for t in m.analog_channels.values()] + [t["column"] for t in in_file.values()]
+        if self.time_column is not None:
+            names.append(self.time_column)
+        analog = _AnalogBlocks(self, self._fs) if m.analog_channels else None
+        edges = {n: _EdgeBlocks(n, t, self.block_s) for n, t in in_file.items()}
+        check = _UniformTime(self, self._fs) if (m.analog_channels and self.time_column is not None
+                                                 and "sample_rate_hz" not in m.csv) else None
+        rows = 0
+        for first_line, d in self.table.chunks(names):
+            n = next(iter(d.values())).shape[0]
+            t_s = d[self.time_column] * self.time_scale - self.t_first_s if self.time_column is not None else None
+            if check is not None:
+                check.feed(t_s, first_line)
+            out = []
+            if analog is not None:
+                out += analog.feed(d, rows, n)
+            for name, e in edges.items():
+                out += e.feed(d[in_file[name]["column"]], t_s, final=False)
+            rows += n
+            yield from sorted(out, key=lambda b: b.time_s)
+        if rows == 0:
+            raise SourceError(f"{self.path}: the file holds no data rows")
+        out = analog.flush() if analog is not None else []
+        for e in edges.values():
+            out += e.feed(np.zeros(0), np.zeros(0), final=True)
+        yield from sorted(out, key=lambda b: b.time_s)
+
+    def _edge_file_stream(self, name: str, table: TextTable) -> Iterator:
+        t = self.map.edges[name]
+        e = _EdgeBlocks(name, t, self.block_s)
+        t0 = self.t_first_s if self.t_first_s is not None else None
+        for _, d in table.chunks([t["column"], self.time_column]):
+            time = d[self.time_column] * self.time_scale
+            if t0 is None:
+                t0 = float(time[0])
+            yield from e.feed(d[t["column"]], time - t0, final=False)
+        yield from e.feed(np.zeros(0), np.zeros(0), final=True)
+
+
+class _UniformTime:
+    """Checks that every step of the time column is within 1 % of ``1 / fs``, across blocks."""
+
+    def __init__(self, src: CsvSource, fs: float):
+        self.src, self.dt, self.prev = src, 1.0 / fs, None
+
+    def feed(self, t_s: np.ndarray, first_line: int) -> None:
+        t = t_s if self.prev is None else np.concatenate([[self.prev], t_s])
+        bad = np.flatnonzero(np.abs(np.diff(t) - self.dt) > _UNIFORM_TOL * self.dt)
+        if bad.size:
+            k = int(bad[0]) + (0 if self.prev is None else -1)  # row index in this block of the later sample
+            line = first_line + k + 1
+            step = float(np.diff(t)[bad[0]])
+            raise SourceError(f"{self.src.path}: line {line}: time column {self.src.time_column!r} steps by "
+                              f"{step:.9g} s, not {self.dt:.9g} s (1 / {1 / self.dt:.9g} Hz, from its first rows) "
+                              "within 1 %: the samples are not uniform (a gap, a restart?)")
+        if t_s.size:
+            self.prev = float(t_s[-1])
+
+
+class _AnalogBlocks:
+    """Analogue blocks of ``round(block_s * fs)`` rows, the same however the rows arrive."""
+
+    def __init__(self, src: CsvSource, fs: float):
+        self.src, self.fs = src, fs
+        self.per = max(1, int(round(src.block_s * fs)))
+        self.pending: list = []
+        self.first = 0  # sample index of the first pending row
+        self.chans = None
+
+    def feed(self, d: dict, row0: int, n: int) -> list:
+        chans, cols = [], []
+        for role, t in self.src.map.analog_channels.items():
+            chan, v = analog_column(role, t, {}, d[t["column"]], f"{self.src.path} (rows from {row0})")
+            chans.append(chan)
+            cols.append(v)
+        self.chans = self.chans or tuple(chans)
+        self.pending.append(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
+        have = sum(p.shape[0] for p in self.pending)
+        if have < self.per:
+            return []
+        rows = np.concatenate(self.pending)
+        k = (rows.shape[0] // self.per) * self.per
+        out = [self._block(rows[a:a + self.per]) for a in range(0, k, self.per)]
+        self.pending = [rows[k:]]
+        return out
+
+    def _block(self, codes):
+        from ..recording.blocks import AnalogBlock
+
+        b = AnalogBlock(self.chans, float(self.fs), self.first, np.ascontiguousarray(codes), self.first / self.fs)
+        self.first += codes.shape[0]
+        return b
+
+    def flush(self) -> list:
+        rows = np.concatenate(self.pending) if self.pending else np.zeros((0, 0))
+        self.pending = []
+        return [self._block(rows)] if rows.shape[0] else []
+
+
+class _EdgeBlocks:
+    """Rising (0 -> 1) changes of a logic analyser's level column -> tooth or counter blocks.
+
+    Blocks cover windows ``[k block_s, (k + 1) block_s)`` of edge time, so they do not depend
+    on how the rows arrive; a window is handed out once a later row has been seen.
+    """
+
+    def __init__(self, name: str, table: dict, block_s: float):
+        self.name, self.t, self.block_s = name, table, block_s
+        self.kind = table.get("kind", "teeth")
+        self.timer_hz = float(table.get("timer_hz", 80e6))
+        if not (self.timer_hz > 0 and math.isfinite(self.timer_hz)):
+            raise SourceError(f"mapping: edges.{name}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
+        self.falling = bool(table.get("falling", False))
+        self.prev_level = None
+        self.pending = np.zeros(0)
+        self.recent = np.zeros(0)  # the last two edges handed out (for the gap of the next one)
+        self.count = 0
+
+    def feed(self, level: np.ndarray, t_s: np.ndarray, *, final: bool) -> list:
+        if level.size:
+            high = (level >= 0.5) if not self.falling else (level < 0.5)
+            prev = np.concatenate([[self.prev_level if self.prev_level is not None else high[0]], high[:-1]])
+            self.pending = np.concatenate([self.pending, t_s[high & ~prev]])
+            self.prev_level = bool(high[-1])
+        if final:
+            done = self.pending.size
+        elif t_s.size:
+            done = int(np.searchsorted(self.pending, math.floor(t_s[-1] / self.block_s) * self.block_s))
+        else:
+            done = 0
+        if done == 0:
+            return []
+        edges, self.pending = self.pending[:done], self.pending[done:]
+        k = np.floor(edges / self.block_s).astype(np.int64)
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])
+        stops = np.concatenate([starts[1:], [edges.size]])
+        if self.kind == "teeth":
+            missing = int(self.t.get("missing", 2))
+            gap = find_gaps(np.concatenate([self.recent, edges]), missing)[self.recent.size:]
+        out = []
+        for a, b in zip(starts.tolist(), stops.tolist()):
+            if self.kind == "teeth":
+                out.append(tooth_block(edges[a:b], gap[a:b], channel=self.name, teeth=int(self.t.get("teeth", 60)),
+                                       missing=missing, timer_hz=self.timer_hz, first_tooth=self.count + a))
+            else:
+                out.append(counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz,
+                                         first_edge=self.count + a))
+        self.count += edges.size
+        self.recent = np.concatenate([self.recent, edges])[-2:]
+        return out

@@ -50,14 +50,19 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "ANALOG_ROLES"]
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "analog_column", "scaling_source",
+           "ANALOG_ROLES", "CSV_KEYS"]
 
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits"}
-_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor"}
+_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step"}
+#: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
+CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
+            "chunk_rows"}
+_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
                                "sample_rate_hz", "timer_hz"}
 
@@ -70,6 +75,7 @@ class ImportMap:
     analog: dict = field(default_factory=dict)
     analog_channels: dict = field(default_factory=dict)
     sampled: dict = field(default_factory=dict)
+    edges: dict = field(default_factory=dict)
     csv: dict = field(default_factory=dict)
     text: str = ""
 
@@ -81,6 +87,8 @@ class ImportMap:
             yield f"analog.channels.{role}", t
         for name, t in self.sampled.items():
             yield f"sampled.{name}", t
+        for name, t in self.edges.items():
+            yield f"edges.{name}", t
 
 
 class MappedFileSource(Source):
@@ -122,15 +130,16 @@ def load_map(path) -> ImportMap:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
-    for section in ("counters", "analog", "sampled", "csv"):
+    for section in ("counters", "analog", "sampled", "edges", "csv"):
         if section in data and not isinstance(data[section], dict):
             raise SourceError(f"mapping {path}: {section} = {data[section]!r} is a {type(data[section]).__name__}; "
                               f"[{section}] must be a table (docs/importing.md)")
-    unknown = sorted(set(data) - {"counters", "analog", "sampled", "csv"})
+    unknown = sorted(set(data) - {"counters", "analog", "sampled", "edges", "csv"})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
-                          "known: counters, analog, sampled, csv")
+                          "known: counters, analog, sampled, edges, csv")
     m = ImportMap(text=text, csv=data.get("csv", {}))
+    _check_keys("csv", m.csv, CSV_KEYS)
     for role, t in data.get("counters", {}).items():
         if role not in ("rev", "deg"):
             raise SourceError(f"mapping: counter role must be rev or deg, got {role!r}")
@@ -146,6 +155,11 @@ def load_map(path) -> ImportMap:
         if not ANALOG_ROLES.match(role):
             raise SourceError(f"mapping: analogue role {role!r} is not p_cyl<N>, p_man or cam")
         _check_keys(f"analog.channels.{role}", t, _ANALOG_KEYS)
+        step = t.get("quantise_step")
+        if step is not None and not (isinstance(step, (int, float)) and not isinstance(step, bool)
+                                     and math.isfinite(step) and step > 0):
+            raise SourceError(f"mapping: analog.channels.{role}.quantise_step = {step!r}; it must be a "
+                              "number > 0 (the code step, in the units of the samples, e.g. volts)")
         m.analog_channels[role] = t
     for name, t in data.get("sampled", {}).items():
         _check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
@@ -156,8 +170,17 @@ def load_map(path) -> ImportMap:
         if "low" not in t or "high" not in t:
             raise SourceError(f"mapping: sampled.{name} needs the hysteresis thresholds low and high")
         m.sampled[name] = t
-    if not (m.counters or m.analog_channels or m.sampled):
-        raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels or sampled)")
+    for name, t in data.get("edges", {}).items():
+        _check_keys(f"edges.{name}", t, _EDGE_KEYS)
+        kind = t.get("kind", "teeth")
+        if kind not in ("teeth", "encoder") or (kind == "encoder" and name not in ("rev", "deg")):
+            raise SourceError(f"mapping: edges.{name}: kind must be 'teeth', or 'encoder' "
+                              "with the name rev or deg")
+        if "column" not in t:
+            raise SourceError(f"mapping: edges.{name} needs column (the 0/1 level column of the edge list)")
+        m.edges[name] = t
+    if not (m.counters or m.analog_channels or m.sampled or m.edges):
+        raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels, sampled or edges)")
     return m
 
 
@@ -213,14 +236,8 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         chans, cols, fs_found = [], [], []
         for role, t in m.analog_channels.items():
             v, props, fs = read(f"analog.channels.{role}", t)
-            if v.dtype != np.int16:
-                raise SourceError(f"{origin}: analog.channels.{role}: channel has dtype {v.dtype}, "
-                                  "expected raw int16 ADC codes (log the DAQmx raw data, not scaled "
-                                  "values)")
-            sc = {k: float(_prop(t, props, k, dflt)) for k, dflt in _SCALE_KEYS.items()}
-            chans.append(AnalogChannel(role, str(_prop(t, props, "unit", props.get("unit_string", ""))),
-                                       sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"],
-                                       sc["unit_offset"], str(_prop(t, props, "sensor", ""))))
+            chan, v = analog_column(role, t, props, v, origin)
+            chans.append(chan)
             cols.append(v)
             fs_found.append(fs)
         fs = m.analog.get("sample_rate_hz") or next((f for f in fs_found if f), None)
@@ -232,7 +249,7 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         if len({c.shape[0] for c in cols}) != 1:
             raise SourceError(f"{origin}: analog channels differ in length "
                               f"({', '.join(str(c.shape[0]) for c in cols)} samples)")
-        codes = np.ascontiguousarray(np.stack(cols, axis=1))
+        codes = np.ascontiguousarray(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
         per = max(1, int(round(block_s * fs)))
         for a in range(0, codes.shape[0], per):
             out.append(AnalogBlock(tuple(chans), float(fs), a, codes[a:a + per].copy(), a / fs))
@@ -259,6 +276,69 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))
     out.sort(key=lambda blk: blk.time_s)
     return out
+
+
+def scaling_source(table: dict, props: dict) -> str:
+    """Where the code -> volts scaling of an analogue channel comes from: ``"mapping"``
+    (``volts_per_code``/``volts_offset`` in its table), the property chain the reader found
+    (``props["scaling"]``, e.g. DAQmx ``NI_Scale``), ``"channel properties"`` or ``"none"``;
+    followed by where volts -> unit comes from when not from the same place."""
+    code_keys, unit_keys = ("volts_per_code", "volts_offset"), ("unit_per_volt", "unit_offset")
+    if any(k in table for k in code_keys):
+        code = "mapping"
+    elif props.get("scaling"):
+        code = str(props["scaling"])
+    elif any(k in props for k in code_keys):
+        code = "channel properties"
+    else:
+        code = "none"
+    if any(k in table for k in unit_keys) and code != "mapping":
+        code += "; volts -> unit from the mapping"
+    elif any(k in props for k in unit_keys) and not any(k in table for k in unit_keys):
+        code += "; volts -> unit from the channel properties"
+    return code
+
+
+def analog_column(role: str, table: dict, props: dict, values: np.ndarray, origin: str) -> tuple:
+    """The channel description and the samples of one mapped analogue channel.
+
+    int16 values are raw ADC codes, float32/float64 values are kept as they are (lossless;
+    the scaling then starts from the sample: ``volts_per_code`` defaults to 1), or rounded
+    to int16 codes of ``quantise_step`` (in the samples' units) when the table asks for it.
+    Scalings come from the table, else from ``props``, else 1 (gains) / 0 (offsets).
+
+    Returns
+    -------
+    channel : AnalogChannel
+    samples : ndarray (n,) of int16, float32 or float64
+    """
+    where = f"{origin}: analog.channels.{role}"
+    v = np.asarray(values)
+    if v.dtype.kind == "f" and v.dtype.itemsize in (4, 8):
+        v = v.astype(v.dtype.newbyteorder("="), copy=False)
+        bad = ~np.isfinite(v)
+        if bad.any():
+            raise SourceError(f"{where}: sample {int(np.argmax(bad))} is {v[bad][0]}; analogue samples must be "
+                              "finite numbers")
+    elif v.dtype != np.int16:
+        raise SourceError(f"{where}: channel has dtype {v.dtype}; expected raw int16 ADC codes or "
+                          "float32/float64 samples")
+    sc = {k: float(_prop(table, props, k, dflt)) for k, dflt in _SCALE_KEYS.items()}
+    step = table.get("quantise_step")
+    if step is not None:
+        if v.dtype == np.int16:
+            raise SourceError(f"{where}: quantise_step is for float samples; this channel already holds "
+                              "int16 codes (remove quantise_step)")
+        q = np.rint(v / float(step))
+        if q.size and (q.min() < -32768 or q.max() > 32767):
+            raise SourceError(f"{where}: quantise_step = {step} gives codes from {q.min():.0f} to {q.max():.0f}, "
+                              "outside int16 (-32768 .. 32767); use a larger step")
+        v = q.astype(np.int16)
+        sc["volts_per_code"] *= float(step)
+    unit = str(_prop(table, props, "unit", props.get("unit_string", "")))
+    chan = AnalogChannel(role, unit, sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"],
+                         sc["unit_offset"], str(_prop(table, props, "sensor", "")))
+    return chan, v
 
 
 def _splits(t_s, block_s):

@@ -3,9 +3,15 @@
 ``crankpress import RUN.tdms --map MAP.toml -o RUN.mcap``. The mapping
 (:mod:`crankpress.acquire.import_map`, docs/importing.md) says which TDMS group/channel
 holds which role: counter ticks of the 1 ppr and 360 ppr trains, raw int16 ADC codes
-of the cylinder-pressure, manifold-pressure and cam channels, sampled pulse or tooth
-signals. Scalings and sample rates come from the mapping, else from the TDMS channel
-properties (``volts_per_code`` ..., ``unit_string``, ``wf_increment``).
+or float samples of the cylinder-pressure, manifold-pressure and cam channels, sampled
+pulse or tooth signals. Scalings and sample rates come from the mapping, else from the
+TDMS channel properties: the DAQmx scale chain (``NI_Scale[n]_*``, applied by npTDMS),
+``volts_per_code`` ..., ``unit_string``, ``wf_increment``.
+
+DAQmx scaling of an analogue channel (unless the mapping gives a scaling of its own):
+raw int16 codes under a chain of linear scales are recorded as codes with the chain folded
+into ``volts_per_code``/``volts_offset`` (lossless); any other chain (polynomial, table,
+...) and float channels are recorded as the scaled float64 samples.
 """
 
 from __future__ import annotations
@@ -18,7 +24,48 @@ import numpy as np
 from .import_map import ImportMap, MappedFileSource, build_blocks, load_map
 from .sources import SourceError
 
-__all__ = ["TdmsSource"]
+__all__ = ["TdmsSource", "daqmx_scaling"]
+
+_MAPPING_SCALE_KEYS = ("volts_per_code", "volts_offset")
+
+
+def _raw_dtype(channel) -> np.dtype:
+    """dtype of a channel's stored (unscaled) values (``channel.dtype`` is the scaled one)."""
+    nptype = getattr(channel.data_type, "nptype", None)
+    return np.dtype(nptype) if nptype is not None else np.dtype(object)
+
+
+def daqmx_scaling(channel, group, file) -> tuple:
+    """The DAQmx scale chain of a TDMS channel, as ``(kind, linear, description)``.
+
+    ``kind`` is ``None`` (no chain, or the data were stored scaled), ``"linear"`` (every
+    scale from the raw data to the last one is linear: ``linear = (slope, intercept)`` of
+    their composition) or the name of the first other scale type (``linear`` is ``None``).
+    """
+    from nptdms import scaling as S
+
+    chain = S.get_scaling(channel.properties, group.properties, file.properties)
+    if chain is None:
+        return None, None, ""
+    scales, index = [], len(chain.scalings) - 1
+    while index != S.RAW_DATA_INPUT_SOURCE:
+        if not 0 <= index < len(chain.scalings):
+            return "invalid", None, f"NI_Scale chain refers to scale {index}, which does not exist"
+        sc = chain.scalings[index]
+        scales.append((index, sc))
+        index = getattr(sc, "input_source", None)
+        if index is None:  # a scaler from DAQmx raw data, or an add/subtract of two inputs
+            break
+    names = [f"NI_Scale[{i}] {type(sc).__name__.replace('Scaling', '')}" for i, sc in reversed(scales)]
+    desc = "DAQmx " + " -> ".join(names)
+    if all(isinstance(sc, (S.LinearScaling, S.NoOpScaling)) for _, sc in scales) and index is not None:
+        slope, intercept = 1.0, 0.0
+        for _, sc in reversed(scales):  # from the raw data on
+            if isinstance(sc, S.LinearScaling):
+                slope, intercept = slope * float(sc.slope), intercept * float(sc.slope) + float(sc.intercept)
+        return "linear", (slope, intercept), f"{desc} (slope {slope:.9g}, intercept {intercept:.9g})"
+    first_other = next(sc for _, sc in reversed(scales) if not isinstance(sc, (S.LinearScaling, S.NoOpScaling)))
+    return type(first_other).__name__.replace("Scaling", "").lower(), None, desc
 
 
 def _jsonable(value):
@@ -77,19 +124,66 @@ class TdmsSource(MappedFileSource):
                              for g in self._file.groups())
             raise SourceError(f"{self.path}: mapped channel {g_name!r}/{c_name!r} ({where}) is not "
                               f"in the file; it has {have}") from None
-        values = ch.read_data(scaled=False) if hasattr(ch, "read_data") else ch[:]
-        values = np.asarray(values)
+        props = {k: _jsonable(v) for k, v in ch.properties.items()}
+        plan = self._plan(where, table, ch)
+        scaled = plan["stored"] == "scaled float64"
+        values = np.asarray(ch.read_data(scaled=scaled))
         if values.size == 0:
             raise SourceError(f"{self.path}: mapped channel {g_name!r}/{c_name!r} ({where}) is empty")
-        props = {k: _jsonable(v) for k, v in ch.properties.items()}
+        if scaled:
+            values = values.astype(np.float64, copy=False)
+            props.update(volts_per_code=1.0, volts_offset=0.0)
+        elif plan["source"] == "linear":
+            props.update(volts_per_code=plan["volts_per_code"], volts_offset=plan["volts_offset"])
+        if plan["source"] in ("linear", "chain"):
+            props["scaling"] = plan["scaling"]
         inc = props.get("wf_increment")
         fs = 1.0 / float(inc) if inc else None
         return values, props, fs
 
+    def _plan(self, where: str, table: dict, ch) -> dict:
+        """How an analogue channel's values are read and scaled (for ``_read`` and the metadata)."""
+        if not where.startswith("analog."):
+            return {"source": "none", "stored": "raw"}
+        kind, linear, desc = daqmx_scaling(ch, self._file[table["group"]], self._file)
+        if kind == "invalid":
+            raise SourceError(f"{self.path}: {table['group']!r}/{table['channel']!r} ({where}): {desc}")
+        if kind is None or any(k in table for k in _MAPPING_SCALE_KEYS):
+            note = f" (ignored: the mapping gives the scaling; {desc})" if kind else ""
+            return {"source": "mapping" if any(k in table for k in _MAPPING_SCALE_KEYS) else "none",
+                    "stored": "raw", "scaling": note}
+        raw_int16 = _raw_dtype(ch) == np.int16
+        if kind == "linear" and raw_int16:
+            return {"source": "linear", "stored": "int16 codes", "scaling": desc,
+                    "volts_per_code": linear[0], "volts_offset": linear[1]}
+        return {"source": "chain", "stored": "scaled float64", "scaling": desc}
+
+    def _scaling_metadata(self) -> dict:
+        from .import_map import scaling_source
+
+        out = {}
+        for role, t in self.map.analog_channels.items():
+            try:
+                ch = self._file[t["group"]][t["channel"]]
+            except KeyError:
+                continue  # reported by blocks()
+            plan = self._plan(f"analog.channels.{role}", t, ch)
+            props = {k: _jsonable(v) for k, v in ch.properties.items()}
+            if plan["source"] in ("linear", "chain"):
+                props["scaling"] = plan["scaling"]
+            source = scaling_source(t, props) + (plan.get("scaling", "") if plan["source"] == "mapping" else "")
+            stored = plan["stored"] if plan["stored"] != "raw" else (
+                "int16 codes" if _raw_dtype(ch) == np.int16 else f"{_raw_dtype(ch).name} samples")
+            if "quantise_step" in t:
+                stored = f"int16 codes (quantised, step {t['quantise_step']})"
+            out[role] = {"scaling": source, "stored": stored}
+        return out
+
     def metadata(self) -> dict:
         props = {k: _jsonable(v) for k, v in self._file.properties.items()}
+        scaling = self._scaling_metadata()
         sensors = {"counters": {r: {k: v for k, v in t.items()} for r, t in self.map.counters.items()},
-                   "adc": {r: dict(t) for r, t in self.map.analog_channels.items()},
+                   "adc": {r: {**t, **scaling.get(r, {})} for r, t in self.map.analog_channels.items()},
                    "sampled": {r: dict(t) for r, t in self.map.sampled.items()}}
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},
                 "sensors": sensors}

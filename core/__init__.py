@@ -8,6 +8,6 @@ Stages: :mod:`crankpress.acquire` (sources, MCAP recording), :mod:`crankpress.pr
 __version__ = "0.1.0"
 
 #: Version of the recording format written by this release (see docs/recording-format.md).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 __all__ = ["__version__", "FORMAT_VERSION"]

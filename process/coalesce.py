@@ -77,6 +77,7 @@ def _continues(prev, block) -> bool:
                 and prev.first_edge + prev.ticks.shape[0] == block.first_edge)
     return (prev.sample_rate_hz == block.sample_rate_hz
             and prev.first_sample + prev.codes.shape[0] == block.first_sample
+            and prev.codes.dtype == block.codes.dtype
             and _same_channels(prev.channels, block.channels))
 
 

@@ -205,7 +205,7 @@ class PressureState:
     sample_rate_hz: float = 0.0
     col: tuple = ()  # column of each output channel in the analogue blocks
     samples_first: int = 0  # ADC sample index of samples[0]
-    samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # raw ADC codes (output columns)
+    samples: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # raw codes or float samples (output columns)
     code_scale: np.ndarray = field(default_factory=_empty)  # value = code * scale + offset, per column
     code_offset: np.ndarray = field(default_factory=_empty)
     scaling: tuple = ()  # the channels' (volts_per_code, volts_offset, unit_per_volt, unit_offset)
@@ -444,6 +444,9 @@ def _add_samples(state: PressureState, block) -> PressureState:
     if _channel_scaling(block, state.col) != state.scaling:
         raise PressureInputError(f"analogue channel scaling changed at sample {block.first_sample}")
     parts = [block.codes] if isinstance(block, AnalogBlock) else block.parts
+    if parts[0].dtype != state.samples.dtype:
+        raise PressureInputError(f"analogue samples change from {state.samples.dtype} to {parts[0].dtype} "
+                                 f"at sample {block.first_sample}; a stream keeps one dtype")
     if state.col != tuple(range(parts[0].shape[1])):
         parts = [c[:, list(state.col)] for c in parts]
     return evolve(state, samples=np.concatenate([state.samples, *parts]), next_sample=block.first_sample + n)
@@ -615,8 +618,10 @@ def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOu
     state : PressureState
         From :func:`pressure_init` or the previous step.
     item : AnalogBlock, AnalogRun or Revolutions
-        ADC codes (converted with the channels' scalings; an :class:`~.coalesce.AnalogRun`
-        is the same as its blocks one by one) or indexed encoder edges.
+        ADC codes, int16 or float samples (converted with the channels' scalings; the
+        kernels are compiled per dtype, so an int16 stream is computed exactly as before;
+        an :class:`~.coalesce.AnalogRun` is the same as its blocks one by one) or indexed
+        encoder edges.
 
     Returns
     -------

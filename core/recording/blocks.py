@@ -66,7 +66,10 @@ class AnalogChannel:
 
     ``value = (code * volts_per_code + volts_offset) * unit_per_volt + unit_offset``.
     For a piezo (charge amplifier) channel ``unit_offset`` is 0 and the value is only
-    relative: the absolute level is found by pegging.
+    relative: the absolute level is found by pegging. For float samples (a scaled DAQ
+    channel, a text export) the sample is the "code": ``volts_per_code = 1`` and
+    ``volts_offset = 0`` when the samples are volts, and ``unit_per_volt = 1``,
+    ``unit_offset = 0`` too when they are already in ``unit``.
     """
 
     name: str
@@ -80,7 +83,8 @@ class AnalogChannel:
 
 @dataclass(frozen=True, eq=False)
 class AnalogBlock:
-    """Simultaneously sampled ADC codes of several channels on the ADC's own time base.
+    """Simultaneously sampled ADC codes (or float samples) of several channels on the ADC's
+    own time base.
 
     Attributes
     ----------
@@ -90,8 +94,10 @@ class AnalogBlock:
         Nominal sample rate per channel, Hz.
     first_sample : int
         Index of the first row since the start trigger (row 0 is taken at the trigger).
-    codes : ndarray of int16, shape (n, n_channels)
-        Raw ADC codes, row-major (interleaved as the ADC delivers them).
+    codes : ndarray of int16, float32 or float64, shape (n, n_channels)
+        Raw ADC codes, row-major (interleaved as the ADC delivers them); or, for a source
+        that delivers scaled values, those values as float32/float64 (format version 2),
+        converted by the channels' scalings like codes.
     time_s : float
         ``first_sample / sample_rate_hz``.
     """

@@ -69,13 +69,14 @@ def _fill(msg, name: str, obj) -> None:
     for field_name, kind in MESSAGES[name]:
         value = getattr(obj, field_name)
         if kind.startswith("array:"):
-            dtype = np.dtype(kind[6:])
+            allowed = _dtypes(kind)
             arr = np.asarray(value)
-            if arr.dtype != dtype:
+            dtype = next((d for d in allowed if arr.dtype == d), None)
+            if dtype is None:
                 if arr.size:  # never convert raw data silently
-                    raise CodecError(
-                        f"{name}.{field_name}: expected dtype {dtype.str}, got {arr.dtype.str}"
-                    )
+                    raise CodecError(f"{name}.{field_name}: expected dtype "
+                                     f"{' or '.join(d.str for d in allowed)}, got {arr.dtype.str}")
+                dtype = allowed[0]
                 arr = arr.astype(dtype)
             arr = np.ascontiguousarray(arr)
             sub = getattr(msg, field_name)
@@ -94,6 +95,11 @@ def _fill(msg, name: str, obj) -> None:
             setattr(msg, field_name, int(value))
         else:
             setattr(msg, field_name, value)
+
+
+def _dtypes(kind: str) -> tuple:
+    """The dtypes an ``array:`` field kind allows (the first is the default of an empty array)."""
+    return tuple(np.dtype(d) for d in kind[6:].split(","))
 
 
 def encode(block) -> bytes:
@@ -116,7 +122,7 @@ def _plan(name: str) -> tuple:
             if field_name not in keep:
                 continue
             if kind.startswith("array:"):
-                steps.append((field_name, "array", np.dtype(kind[6:])))
+                steps.append((field_name, "array", {d.str: d for d in _dtypes(kind)}))
             elif kind.startswith("repeated:"):
                 steps.append((field_name, "keyvalue" if kind[9:] == "KeyValue" else "repeated", kind[9:]))
             elif kind == "enum:CounterKind":
@@ -138,17 +144,18 @@ def _unfill(msg, name: str):
         if how == "plain":
             kwargs[field_name] = value
         elif how == "array":
-            if value.dtype != detail.str:
+            dtype = detail.get(value.dtype)
+            if dtype is None:
                 raise CodecError(
-                    f"{name}.{field_name}: expected dtype {detail.str}, got {value.dtype!r}"
+                    f"{name}.{field_name}: expected dtype {' or '.join(detail)}, got {value.dtype!r}"
                 )
             shape = tuple(value.shape)
             data = value.data
-            if (math.prod(shape) if shape else 0) * detail.itemsize != len(data):
+            if (math.prod(shape) if shape else 0) * dtype.itemsize != len(data):
                 raise CodecError(
                     f"{name}.{field_name}: {len(data)} bytes do not hold shape {shape}"
                 )
-            kwargs[field_name] = np.frombuffer(data, dtype=detail).reshape(shape)
+            kwargs[field_name] = np.frombuffer(data, dtype=dtype).reshape(shape)
         elif how == "repeated":
             kwargs[field_name] = tuple(_unfill(item, detail) for item in value)
         elif how == "keyvalue":

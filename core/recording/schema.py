@@ -9,6 +9,8 @@ Field kinds
     ``double``, ``uint32``, ``uint64``, ``int64``, ``string``: scalars.
     ``array:<dtype>``: a bulk numpy array, stored as an ``Array`` message whose ``data``
     is the raw little-endian bytes, with ``dtype`` (numpy ``str``) and ``shape`` beside.
+    ``array:<d1>,<d2>,...``: the same, of any one of the listed dtypes (the ``Array``
+    says which).
     ``enum:<Name>``: an enum from :data:`ENUMS`.
     ``message:<Name>``: a nested message; ``repeated:<Name>`` a list of them.
 """
@@ -64,7 +66,7 @@ MESSAGES = {
         ("sample_rate_hz", "double"),
         ("first_sample", "uint64"),
         ("time_s", "double"),
-        ("codes", "array:<i2"),
+        ("codes", "array:<i2,<f4,<f8"),  # int16 ADC codes, or float samples (format version 2)
     ],
     "Setpoint": [
         ("time_s", "double"),
@@ -239,7 +241,7 @@ def proto_text() -> str:
             if kind == "repeated_uint32":
                 decl = "repeated uint32"
             elif kind.startswith("array:"):
-                decl = f"Array /* dtype {kind[6:]} */"
+                decl = f"Array /* dtype {' or '.join(kind[6:].split(','))} */"
             elif kind.startswith("repeated:"):
                 decl = f"repeated {kind[9:]}"
             else:

@@ -1,0 +1,205 @@
+"""Column tables in text files (CSV, TSV, scope and DAQ exports), read in blocks of rows.
+
+:class:`TextTable` reads the layout of a file from its first lines - the delimiter (comma,
+tab, semicolon or whitespace, detected or given), the header row or a ``columns`` list,
+the decimal mark - and then hands out the requested columns as float64 arrays, a block of
+rows at a time (:meth:`TextTable.chunks`), so a file of any size is read in bounded
+memory. Column names are used exactly as written in the header (``Time [s]``,
+``Pressure [V]``), without the quotes around them. A value that is not a number is an
+error naming the file, the line and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .sources import SourceError
+
+__all__ = ["TextTable", "DELIMITERS"]
+
+#: Delimiter name (as a mapping may give it) -> the character; ``None`` = runs of whitespace.
+DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semicolon": ";",
+              "whitespace": None, " ": None}
+_SNIFF_LINES = 20
+
+
+def _open(path: Path):
+    return open(path, encoding="utf-8-sig", newline="")
+
+
+class TextTable:
+    """A delimited text file of numeric columns.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    delimiter : str, optional
+        ``","``, ``"\\t"``/``"tab"``, ``";"``/``"semicolon"`` or ``"whitespace"``; detected
+        from the first lines when not given.
+    columns : list of str, optional
+        Column names of a file without a header row (every line is data).
+    decimal : str
+        Decimal mark, ``"."`` or ``","`` (a comma needs another delimiter).
+    skip_rows : int
+        Lines to skip before the header (or the first data line).
+    chunk_rows : int
+        Rows per block of :meth:`chunks`.
+    """
+
+    def __init__(self, path, *, delimiter=None, columns=None, decimal=".", skip_rows=0, chunk_rows=65536):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise SourceError(f"{self.path}: no such file")
+        if decimal not in (".", ","):
+            raise SourceError(f"mapping: csv.decimal = {decimal!r}; it must be '.' or ','")
+        if not (isinstance(skip_rows, int) and skip_rows >= 0):
+            raise SourceError(f"mapping: csv.skip_rows = {skip_rows!r}; it must be a whole number >= 0")
+        if not (isinstance(chunk_rows, int) and chunk_rows >= 1):
+            raise SourceError(f"mapping: csv.chunk_rows = {chunk_rows!r}; it must be a whole number >= 1")
+        self.decimal, self.skip_rows, self.chunk_rows = decimal, skip_rows, chunk_rows
+        try:
+            with _open(self.path) as f:
+                head = [line for line in itertools.islice(f, skip_rows, skip_rows + _SNIFF_LINES)]
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SourceError(f"{self.path}: cannot be read as text: {exc}") from exc
+        head = [line for line in head if line.strip()]
+        if not head:
+            raise SourceError(f"{self.path}: the file is empty (no line after {skip_rows} skipped)")
+        if delimiter is None:
+            self.delimiter = self._sniff(head[1:] if columns is None and len(head) > 1 else head)
+        else:
+            if delimiter not in DELIMITERS:
+                raise SourceError(f"mapping: csv.delimiter = {delimiter!r}; use one of ',', 'tab', ';', "
+                                  "'whitespace'")
+            self.delimiter = DELIMITERS[delimiter]
+        if decimal == "," and self.delimiter == ",":
+            raise SourceError(f"{self.path}: decimal ',' needs a delimiter other than ','")
+        if columns is None:
+            self.columns = self._split(head[0])
+            self.header_lines = skip_rows + 1
+        else:
+            if not (isinstance(columns, list) and columns and all(isinstance(c, str) for c in columns)):
+                raise SourceError("mapping: csv.columns must be a list of column names, e.g. "
+                                  '["Time [s]", "Pressure [V]"]')
+            self.columns = list(columns)
+            self.header_lines = skip_rows
+            n = len(self._split(head[0]))
+            if n != len(self.columns):
+                raise SourceError(f"{self.path}: line {skip_rows + 1} has {n} fields, but csv.columns names "
+                                  f"{len(self.columns)}")
+        if len(set(self.columns)) != len(self.columns):
+            dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
+            raise SourceError(f"{self.path}: column name(s) {', '.join(map(repr, dup))} appear more than once")
+
+    @property
+    def delimiter_name(self) -> str:
+        return {",": "comma", "\t": "tab", ";": "semicolon", None: "whitespace"}[self.delimiter]
+
+    def _sniff(self, lines: list) -> str | None:
+        """The delimiter that splits every sample line into the same number (> 1) of fields."""
+        for cand in ("\t", ";", ","):
+            if cand == "," and self.decimal == ",":
+                continue
+            counts = {len(self._split(line, cand)) for line in lines}
+            if len(counts) == 1 and counts.pop() > 1:
+                return cand
+        counts = {len(line.split()) for line in lines}
+        if len(counts) == 1 and counts.pop() > 1:
+            return None
+        raise SourceError(f"{self.path}: cannot tell the delimiter from the first lines (tried tab, ';', ',' "
+                          "and whitespace); give it in the mapping: [csv] delimiter = \",\" (or \"tab\", \";\", "
+                          "\"whitespace\")")
+
+    def _split(self, line: str, delimiter="unset") -> list:
+        d = self.delimiter if delimiter == "unset" else delimiter
+        if d is None:
+            return line.split()
+        return [f.strip() for f in next(csv.reader([line.rstrip("\r\n")], delimiter=d))]
+
+    def index(self, name: str, where: str) -> int:
+        """Column number of ``name``; ``where`` names the mapping entry in the error."""
+        try:
+            return self.columns.index(name)
+        except ValueError:
+            raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; its columns: "
+                              f"{', '.join(repr(c) for c in self.columns)}") from None
+
+    def chunks(self, names, *, allow_empty=()) -> Iterator[tuple[int, dict]]:
+        """Yield ``(first line number, {name: float64 array})`` per block of rows.
+
+        Parameters
+        ----------
+        names : iterable of str
+            Columns to read (checked by :meth:`index`).
+        allow_empty : iterable of str
+            Columns whose empty cells are read as NaN (e.g. counter columns that end
+            before the others); an empty cell elsewhere is an error.
+        """
+        names = list(dict.fromkeys(names))
+        cols = [self.index(n, "csv") for n in names]
+        empty_ok = {self.columns.index(n) for n in allow_empty if n in self.columns}
+        line_no = self.header_lines  # lines before the first data line
+        with _open(self.path) as f:
+            for _ in range(self.header_lines):
+                f.readline()
+            while True:
+                lines = list(itertools.islice(f, self.chunk_rows))
+                if not lines:
+                    return
+                first = line_no + 1
+                line_no += len(lines)
+                data = self._parse(lines, cols, first, empty_ok)
+                if data.shape[0]:
+                    yield first, {n: data[:, i] for i, n in enumerate(names)}
+
+    def read(self, names, *, allow_empty=()) -> dict:
+        """The whole columns at once (:meth:`chunks` concatenated)."""
+        parts = [d for _, d in self.chunks(names, allow_empty=allow_empty)]
+        names = list(dict.fromkeys(names))
+        if not parts:
+            return {n: np.zeros(0) for n in names}
+        return {n: np.concatenate([p[n] for p in parts]) for n in names}
+
+    def _parse(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
+        text = "".join(lines)
+        if self.decimal == ",":
+            text = text.replace(",", ".")
+        try:
+            return np.loadtxt(io.StringIO(text), delimiter=self.delimiter, usecols=cols, ndmin=2,
+                              dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
+        except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
+            return self._parse_slowly(lines, cols, first, empty_ok)
+
+    def _parse_slowly(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
+        """Line by line: blank lines skipped, allowed empty cells as NaN, the first bad cell named."""
+        rows = []
+        n_fields = len(self.columns)
+        for k, line in enumerate(lines):
+            if not line.strip():
+                continue
+            fields = self._split(line)
+            if len(fields) != n_fields:
+                raise SourceError(f"{self.path}: line {first + k} has {len(fields)} fields, expected {n_fields} "
+                                  f"({', '.join(repr(c) for c in self.columns)})")
+            row = []
+            for c in cols:
+                cell = fields[c]
+                if self.decimal == ",":
+                    cell = cell.replace(",", ".")
+                if cell == "" and c in empty_ok:
+                    row.append(np.nan)
+                    continue
+                try:
+                    row.append(float(cell))
+                except ValueError:
+                    raise SourceError(f"{self.path}: line {first + k}, column {self.columns[c]!r}: {fields[c]!r} "
+                                      "is not a number") from None
+            rows.append(row)
+        return np.array(rows, dtype=np.float64).reshape(len(rows), len(cols))
