@@ -440,6 +440,9 @@ def run_info(args) -> int:
     print("topics:")
     for t in topics:
         print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
+    if any(t.topic == "/raw/adc" for t in topics):
+        print("analogue channels:")
+        print("\n".join(_analog_lines(rec)))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():
@@ -452,6 +455,25 @@ def run_info(args) -> int:
         print(f"  {section}:")
         print("\n".join(_fmt_section(value)))
     return 0
+
+
+def _analog_lines(rec) -> list:
+    """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
+    block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+    if block is None:
+        return ["  (no analogue block)"]
+    md = rec.metadata
+    found = {**{r: v for r, v in (md.get("sensors", {}).get("adc", {}) or {}).items() if isinstance(v, dict)},
+             **(md.get("csv", {}).get("analog", {}) or {})}
+    stored = "int16 codes" if block.codes.dtype.kind == "i" else f"{block.codes.dtype.name} samples"
+    source = md.get("source", {})
+    default = f"as the source wrote it ({source.get('name', '?') if isinstance(source, dict) else source})"
+    lines = []
+    for ch in block.channels:
+        src = found[ch.name].get("scaling", default) if isinstance(found.get(ch.name), dict) else default
+        lines.append(f"  {ch.name:<8} {stored}, value = (x * {ch.volts_per_code:.9g} + {ch.volts_offset:.9g}) "
+                     f"* {ch.unit_per_volt:.9g} + {ch.unit_offset:.9g} {ch.unit}; scaling: {src}")
+    return lines
 
 
 def add_recover(sub) -> None:
