@@ -19,8 +19,9 @@ blocks of rows. The mapping's roles:
 
 Times count from the first data row of the imported file. Sampled data (analogue roles,
 ``[sampled.*]``) need a uniform sample rate: ``[csv] sample_rate_hz``, or the
-``time_column`` (in ``time_unit``), whose steps must stay within 1 % of the rate it gives
-over its first rows; the first line that departs is named.
+``time_column`` (in ``time_unit``): the rate is taken over the uniform start of its first
+100 001 rows, and every step of the whole column must stay within 1 % of it; the first
+line that departs is named.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ class CsvSource(MappedFileSource):
     def _table(self, path: Path) -> TextTable:
         c = self.map.csv
         return TextTable(path, delimiter=c.get("delimiter"), columns=c.get("columns"), decimal=c.get("decimal", "."),
-                         skip_rows=c.get("skip_rows", 0), chunk_rows=c.get("chunk_rows", 65536))
+                         skip_rows=c.get("skip_rows", 0), chunk_bytes=c.get("chunk_bytes", 1 << 20))
 
     def _edge_table(self, name: str, t: dict) -> TextTable:
         p = Path(t["file"])
@@ -135,11 +136,17 @@ class CsvSource(MappedFileSource):
             raise SourceError(f"{self.path}: time column {self.time_column!r} has {t.size} row(s); at least 2 are "
                               "needed for the sample rate")
         self.t_first_s = float(t[0])
-        span = float(t[-1] - t[0])
-        if not span > 0:
+        dt = np.diff(t)
+        step = float(np.median(dt))
+        if not step > 0:
             raise SourceError(f"{self.path}: time column {self.time_column!r} does not increase over its first "
                               f"{t.size} rows")
-        return (t.size - 1) / span
+        off = np.flatnonzero(np.abs(dt - step) > _UNIFORM_TOL * step)
+        k = int(off[0]) if off.size else dt.size  # the uniform stretch before any departure (reported later)
+        if k == 0:
+            raise SourceError(f"{self.path}: line {self.table.header_lines + 2}: time column {self.time_column!r} "
+                              f"steps by {dt[0]:.9g} s, its usual step is {step:.9g} s: the samples are not uniform")
+        return k / float(t[k] - t[0])
 
     # -- source contract ---------------------------------------------------------
     def metadata(self) -> dict:

@@ -61,7 +61,7 @@ _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits"}
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step"}
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
-            "chunk_rows"}
+            "chunk_bytes"}
 _EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
                                "sample_rate_hz", "timer_hz"}

@@ -3,7 +3,7 @@
 :class:`TextTable` reads the layout of a file from its first lines - the delimiter (comma,
 tab, semicolon or whitespace, detected or given), the header row or a ``columns`` list,
 the decimal mark - and then hands out the requested columns as float64 arrays, a block of
-rows at a time (:meth:`TextTable.chunks`), so a file of any size is read in bounded
+block of lines at a time (:meth:`TextTable.chunks`), so a file of any size is read in bounded
 memory. Column names are used exactly as written in the header (``Time [s]``,
 ``Pressure [V]``), without the quotes around them. A value that is not a number is an
 error naming the file, the line and the column.
@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,7 +31,7 @@ _SNIFF_LINES = 20
 
 
 def _open(path: Path):
-    return open(path, encoding="utf-8-sig", newline="")
+    return open(path, encoding="utf-8-sig")
 
 
 class TextTable:
@@ -49,11 +50,11 @@ class TextTable:
         Decimal mark, ``"."`` or ``","`` (a comma needs another delimiter).
     skip_rows : int
         Lines to skip before the header (or the first data line).
-    chunk_rows : int
-        Rows per block of :meth:`chunks`.
+    chunk_bytes : int
+        Text per block of :meth:`chunks` (whole lines; a longer line makes a longer block).
     """
 
-    def __init__(self, path, *, delimiter=None, columns=None, decimal=".", skip_rows=0, chunk_rows=65536):
+    def __init__(self, path, *, delimiter=None, columns=None, decimal=".", skip_rows=0, chunk_bytes=1 << 19):
         self.path = Path(path)
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such file")
@@ -61,9 +62,9 @@ class TextTable:
             raise SourceError(f"mapping: csv.decimal = {decimal!r}; it must be '.' or ','")
         if not (isinstance(skip_rows, int) and skip_rows >= 0):
             raise SourceError(f"mapping: csv.skip_rows = {skip_rows!r}; it must be a whole number >= 0")
-        if not (isinstance(chunk_rows, int) and chunk_rows >= 1):
-            raise SourceError(f"mapping: csv.chunk_rows = {chunk_rows!r}; it must be a whole number >= 1")
-        self.decimal, self.skip_rows, self.chunk_rows = decimal, skip_rows, chunk_rows
+        if not (isinstance(chunk_bytes, int) and chunk_bytes >= 1):
+            raise SourceError(f"mapping: csv.chunk_bytes = {chunk_bytes!r}; it must be a whole number >= 1")
+        self.decimal, self.skip_rows, self.chunk_bytes = decimal, skip_rows, chunk_bytes
         try:
             with _open(self.path) as f:
                 head = [line for line in itertools.islice(f, skip_rows, skip_rows + _SNIFF_LINES)]
@@ -132,7 +133,8 @@ class TextTable:
                               f"{', '.join(repr(c) for c in self.columns)}") from None
 
     def chunks(self, names, *, allow_empty=()) -> Iterator[tuple[int, dict]]:
-        """Yield ``(first line number, {name: float64 array})`` per block of rows.
+        """Yield ``(first line number, {name: float64 array})`` per block of whole lines
+        (about ``chunk_bytes`` of text each).
 
         Parameters
         ----------
@@ -149,15 +151,27 @@ class TextTable:
         with _open(self.path) as f:
             for _ in range(self.header_lines):
                 f.readline()
+            tail = ""
             while True:
-                lines = list(itertools.islice(f, self.chunk_rows))
-                if not lines:
+                block = f.read(self.chunk_bytes)
+                text = tail + block
+                if not block:
+                    tail = ""
+                else:
+                    cut = text.rfind("\n") + 1
+                    if cut == 0:  # no whole line yet
+                        tail = text
+                        continue
+                    text, tail = text[:cut], text[cut:]
+                if not text:
                     return
                 first = line_no + 1
-                line_no += len(lines)
-                data = self._parse(lines, cols, first, empty_ok)
+                line_no += text.count("\n") + (0 if text.endswith("\n") else 1)
+                data = self._parse(text, cols, first, empty_ok)
                 if data.shape[0]:
                     yield first, {n: data[:, i] for i, n in enumerate(names)}
+                if not block:
+                    return
 
     def read(self, names, *, allow_empty=()) -> dict:
         """The whole columns at once (:meth:`chunks` concatenated)."""
@@ -167,15 +181,26 @@ class TextTable:
             return {n: np.zeros(0) for n in names}
         return {n: np.concatenate([p[n] for p in parts]) for n in names}
 
-    def _parse(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
-        text = "".join(lines)
+    def _parse(self, text: str, cols: list, first: int, empty_ok: set) -> np.ndarray:
         if self.decimal == ",":
             text = text.replace(",", ".")
+        n_lines = text.count("\n") + (0 if text.endswith("\n") else 1)
+        n_cols = len(self.columns)
+        if self.delimiter is None or (text.count(self.delimiter) == n_lines * (n_cols - 1) and '"' not in text):
+            flat = text if self.delimiter is None else text.replace(self.delimiter, " ")
+            with warnings.catch_warnings():  # numpy warns or raises where it stops at a bad value
+                warnings.simplefilter("ignore", DeprecationWarning)
+                try:
+                    values = np.fromstring(flat, dtype=np.float64, sep=" ")
+                except ValueError:
+                    values = np.zeros(0)
+            if values.size == n_lines * n_cols:  # every line whole (else: blank lines, empty or bad cells)
+                return values.reshape(n_lines, n_cols)[:, cols]
         try:
             return np.loadtxt(io.StringIO(text), delimiter=self.delimiter, usecols=cols, ndmin=2,
                               dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
-            return self._parse_slowly(lines, cols, first, empty_ok)
+            return self._parse_slowly(text.splitlines(), cols, first, empty_ok)
 
     def _parse_slowly(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
         """Line by line: blank lines skipped, allowed empty cells as NaN, the first bad cell named."""
@@ -191,8 +216,6 @@ class TextTable:
             row = []
             for c in cols:
                 cell = fields[c]
-                if self.decimal == ",":
-                    cell = cell.replace(",", ".")
                 if cell == "" and c in empty_ok:
                     row.append(np.nan)
                     continue
