@@ -187,7 +187,8 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
     rows = "".join(f"{i * 1e-4:.4f},{np.sin(i):.5f}\n" for i in range(40))
     cases = {
         "word.csv": (rows + "0.0040,high\n", r"word\.csv: line 42, column 'Pressure \[V\]': 'high' is not a number"),
-        "gap.csv": (rows + "0.0050,0.1\n", r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
+        "gap.csv": (rows + "0.0050,0.1\n",
+                    r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
         "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, expected 2"),
         "empty.csv": (rows + "0.0040,\n", r"empty\.csv: line 42, column 'Pressure \[V\]': '' is not a number"),
     }
