@@ -280,3 +280,41 @@ def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
         np.cumsum([0] + [len(b) for b in blocks[:-1]]))
     assert np.array_equal(np.flatnonzero(gap), np.flatnonzero(present % 60 == 0)[1:])
     assert np.abs(ticks / 80e6 - t).max() <= 1 / 80e6 + 1e-9
+
+
+def _doc_tomls(section):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "importing.md").read_text()
+    body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```toml\n(.*?)```", body, re.S)
+
+
+def test_the_text_mappings_of_the_docs_work(tmp_path):
+    bench, edges = _doc_tomls("Text and CSV exports")
+    n = 4000
+    t = np.arange(n) * 5e-5
+    deg = (4291967296 + np.arange(n // 2) * 13333) % 2**32
+    rev = deg[::360]
+    cols = [t, np.sin(t * 100), 1.6 + 0 * t, rev.astype(float), deg.astype(float)]
+    path = _write(tmp_path / "export.txt", ["Time [s]", "Pressure 1 [V]", "MAP [V]", "rev ticks", "deg ticks"],
+                  cols, "\t", fmt="%.10g")
+    (tmp_path / "bench.toml").write_text(bench)
+    blocks = list(CsvSource(path, tmp_path / "bench.toml").blocks())
+    adc = [b for b in blocks if type(b).__name__ == "AnalogBlock"]
+    assert np.array_equal(_cat(adc, "codes")[:, 0], np.array([float("%.10g" % v) for v in cols[1]]))
+    assert adc[0].channels[0].unit_per_volt == 15.0 and adc[0].sample_rate_hz == pytest.approx(2e4)
+    ticks = _cat([b for b in blocks if getattr(b, "channel", "") == "deg"], "ticks")
+    assert np.array_equal(ticks, deg.astype(np.uint32))
+    tooth = 1e-3 + np.arange(200) * 4e-4
+    tooth = tooth[(np.arange(200) % 60) < 58]
+    rows = _edge_list([tooth], tooth[-1] + 1e-3)
+    (tmp_path / "wheel.csv").write_text("Time [s],Channel 1\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    rows = _edge_list([tooth[::58]], tooth[-1] + 1e-3)
+    (tmp_path / "index.csv").write_text("Time [s],Channel 0\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    (tmp_path / "edges.toml").write_text(edges)
+    blocks = list(CsvSource(tmp_path / "wheel.csv", tmp_path / "edges.toml").blocks())
+    teeth = [b for b in blocks if type(b).__name__ == "ToothBlock"]
+    assert sum(len(b) for b in teeth) == tooth.size and _cat(teeth, "gap").sum() == 3
+    assert sum(len(b) for b in blocks if type(b).__name__ == "CounterBlock") == tooth[::58].size
