@@ -303,7 +303,7 @@ def test_the_text_mappings_of_the_docs_work(tmp_path):
     (tmp_path / "bench.toml").write_text(bench)
     blocks = list(CsvSource(path, tmp_path / "bench.toml").blocks())
     adc = [b for b in blocks if type(b).__name__ == "AnalogBlock"]
-    assert np.array_equal(_cat(adc, "codes")[:, 0], np.array([float("%.10g" % v) for v in cols[1]]))
+    assert np.array_equal(_cat(adc, "codes")[:, 0], np.array([float(f"{v:.10g}") for v in cols[1]]))
     assert adc[0].channels[0].unit_per_volt == 15.0 and adc[0].sample_rate_hz == pytest.approx(2e4)
     ticks = _cat([b for b in blocks if getattr(b, "channel", "") == "deg"], "ticks")
     assert np.array_equal(ticks, deg.astype(np.uint32))
