@@ -87,3 +87,28 @@ def test_coalesce_does_not_merge_blocks_of_different_dtypes(sim_run):
     mixed = adc[:2] + [_as_float(b, np.float32) for b in adc[2:]]
     runs = list(coalesce(mixed))
     assert [len(r) for r in runs] == [len(adc[0]) + len(adc[1]), len(adc[2]) + len(adc[3])]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_viewer_logs_float_samples_in_their_unit(tmp_path, dtype):
+    rr = pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from crankpress.viz.blueprint import build_blueprint
+    from crankpress.viz.log_blocks import BlockLogger
+    from crankpress.viz.stream import ViewerSpec, open_viewer
+
+    assert rr is not None
+    path = tmp_path / "f.rrd"
+    viewer = open_viewer(ViewerSpec("save", str(path)), blueprint=build_blueprint())
+    x = np.random.default_rng(3).normal(0.5, 0.2, (300, 1)).astype(dtype)  # volts
+    blk = AnalogBlock((AnalogChannel("p_cyl1", "bar", 1.0, 0.0, 15.0, 0.0),), 20e3, 40, x, 40 / 20e3)
+    log = BlockLogger(viewer.rec)
+    log(blk)
+    log.flush()
+    viewer.close()
+    got = []
+    for chunk in RrdReader(path).stream():
+        if not chunk.is_static and chunk.entity_path == "/raw/adc/p_cyl1_bar":
+            got += [v[0] for v in chunk.to_record_batch().column("Scalars:scalars").to_pylist()]
+    assert np.array_equal(np.array(got), x[:, 0].astype(np.float64) * 15.0)
