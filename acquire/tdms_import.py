@@ -103,6 +103,9 @@ class TdmsSource(MappedFileSource):
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
         self.map = mapping if isinstance(mapping, ImportMap) else load_map(mapping)
+        if self.map.edges:
+            raise SourceError(f"mapping: [edges.{next(iter(self.map.edges))}] is for edge lists in text exports; "
+                              "a TDMS file maps tick channels in [counters.*] or sampled signals in [sampled.*]")
         self.block_s = block_s
         try:
             self._file = nptdms.TdmsFile.read(str(self.path), raw_timestamps=True)
