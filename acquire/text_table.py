@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import re
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -187,20 +188,33 @@ class TextTable:
         n_lines = text.count("\n") + (0 if text.endswith("\n") else 1)
         n_cols = len(self.columns)
         if self.delimiter is None or (text.count(self.delimiter) == n_lines * (n_cols - 1) and '"' not in text):
-            flat = text if self.delimiter is None else text.replace(self.delimiter, " ")
-            with warnings.catch_warnings():  # numpy warns or raises where it stops at a bad value
-                warnings.simplefilter("ignore", DeprecationWarning)
-                try:
-                    values = np.fromstring(flat, dtype=np.float64, sep=" ")
-                except ValueError:
-                    values = np.zeros(0)
-            if values.size == n_lines * n_cols:  # every line whole (else: blank lines, empty or bad cells)
+            values = self._fast(text, n_lines * n_cols)
+            if values is None and empty_ok:  # empty cells as nan, then only the allowed columns may hold one
+                d = re.escape(self.delimiter)
+                values = self._fast(re.sub(f"(?:^|(?<={d}))(?={d}|$)", "nan", text, flags=re.M), n_lines * n_cols)
+                if values is not None:
+                    values = values.reshape(n_lines, n_cols)
+                    if np.isnan(values[:, sorted(set(range(n_cols)) - empty_ok)]).any():
+                        values = None  # the slow path tells an empty cell from a "nan"
+            if values is not None:
                 return values.reshape(n_lines, n_cols)[:, cols]
         try:
             return np.loadtxt(io.StringIO(text), delimiter=self.delimiter, usecols=cols, ndmin=2,
                               dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
             return self._parse_slowly(text.splitlines(), cols, first, empty_ok)
+
+    def _fast(self, text: str, n_values: int):
+        """All values of whole lines by numpy's C parser, or ``None`` if they are not ``n_values``
+        numbers (blank lines, empty or bad cells)."""
+        flat = text if self.delimiter is None else text.replace(self.delimiter, " ")
+        with warnings.catch_warnings():  # numpy warns or raises where it stops at a bad value
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                values = np.fromstring(flat, dtype=np.float64, sep=" ")
+            except ValueError:
+                return None
+        return values if values.size == n_values else None
 
     def _parse_slowly(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
         """Line by line: blank lines skipped, allowed empty cells as NaN, the first bad cell named."""

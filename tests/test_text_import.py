@@ -118,6 +118,10 @@ def test_column_names_are_used_as_written(tmp_path):
     table = TextTable(p)
     assert table.columns == ["Time [s]", "Pressure [V]", "Speed (rpm)"] and table.delimiter_name == "comma"
     assert np.array_equal(table.read(["Pressure [V]"])["Pressure [V]"], [1.5, 1.25, -0.5])
+    p.write_text("Logger X v2.1\nexported 2026-12-17\n" + p.read_text().replace(",", ";").replace(".", ","))
+    table = TextTable(p, skip_rows=2, decimal=",")
+    assert table.columns == ["Time [s]", "Pressure [V]", "Speed (rpm)"] and table.delimiter_name == "semicolon"
+    assert np.array_equal(table.read(["Time [s]"])["Time [s]"], [0.0, 1e-4, 2e-4])
 
 
 def _table_file(path, rng, n, delimiter=",", decimal="."):
