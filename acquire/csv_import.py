@@ -26,6 +26,7 @@ line that departs is named.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from collections.abc import Iterator
@@ -187,7 +188,7 @@ class CsvSource(MappedFileSource):
                 raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty")
             return v, {}, self._fs
 
-        return build_blocks(ImportMap(counters=m.counters, sampled=m.sampled), read, block_s=self.block_s,
+        return build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), read, block_s=self.block_s,
                             origin=str(self.path))
 
     # -- the streamed part: analogue samples and edge lists of the imported file ----------
