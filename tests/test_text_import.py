@@ -71,7 +71,7 @@ def _mapping(chans, extra=""):
 @pytest.mark.parametrize("suffix, delimiter, decimal", [(".txt", "\t", "."), (".csv", ";", ",")])
 def test_export_with_pressure_volts_processes_like_the_original(sim, suffix, delimiter, decimal):
     d, rec = sim
-    v, chans, fs, _ = _volts(rec, noise_v=0.4e-3, seed=len(suffix))
+    v, chans, fs, _ = _volts(rec, noise_v=0.4e-3, seed={".txt": 1, ".csv": 2}[suffix])
     t = np.arange(v.shape[0]) / fs
     header = ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"]
     cols = [t, *v.T, _ticks(rec, "rev").astype(float), _ticks(rec, "deg").astype(float)]
@@ -93,6 +93,7 @@ def test_export_with_pressure_volts_processes_like_the_original(sim, suffix, del
     r, g = ref.metrics["pmax_bar"], got.metrics["pmax_bar"]
     assert np.array_equal(np.isnan(r), np.isnan(g)) and np.isfinite(r).sum() >= 12
     err = np.nanmax(np.abs(g / r - 1))
+    print(f"{suffix}: Pmax max relative difference to the original {err:.2e}")
     assert 0 < err < 0.005, err  # within 0.5 %, and the noise added is there
 
 
@@ -182,6 +183,7 @@ def test_large_file_is_read_in_bounded_memory(tmp_path):
     expect = sum(float(pool[(7 * i) & 4095]) for i in range(4096)) * (n // 4096) + sum(
         float(pool[(7 * i) & 4095]) for i in range(n - n % 4096, n))
     assert check == pytest.approx(expect, rel=1e-9)
+    print(f"file {size / 1e6:.1f} MB, traced peak {peak / 1e6:.1f} MB")
     assert size > 40e6 and peak < size / 5, (size, peak)
 
 
@@ -263,6 +265,7 @@ def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
     wa, wb = _cat(a, "omega_rad_s"), _cat(b, "omega_rad_s")
     assert wa.shape == wb.shape and wa.size > 3000
     rel = np.abs(wb / wa - 1)
+    print(f"edge list: crank speed max relative difference {rel.max():.2e}")
     assert rel.max() < 2e-4 and rel.max() > 0, rel.max()
 
 
