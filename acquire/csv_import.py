@@ -212,7 +212,7 @@ class CsvSource(MappedFileSource):
                 check.feed(t_s, first_line)
             out = []
             if analog is not None:
-                out += analog.feed(d, rows, n)
+                out += analog.feed(d, first_line)
             for name, e in edges.items():
                 out += e.feed(d[in_file[name]["column"]], t_s, final=False)
             rows += n
@@ -266,10 +266,15 @@ class _AnalogBlocks:
         self.first = 0  # sample index of the first pending row
         self.chans = None
 
-    def feed(self, d: dict, row0: int, n: int) -> list:
+    def feed(self, d: dict, first_line: int) -> list:
         chans, cols = [], []
         for role, t in self.src.map.analog_channels.items():
-            chan, v = analog_column(role, t, {}, d[t["column"]], f"{self.src.path} (rows from {row0})")
+            v = d[t["column"]]
+            bad = ~np.isfinite(v)
+            if bad.any():
+                raise SourceError(f"{self.src.path}: line {first_line + int(np.argmax(bad))}, column {t['column']!r}: "
+                                  f"{v[bad][0]} is not a finite number (analog.channels.{role})")
+            chan, v = analog_column(role, t, {}, v, str(self.src.path))
             chans.append(chan)
             cols.append(v)
         self.chans = self.chans or tuple(chans)

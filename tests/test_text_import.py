@@ -197,6 +197,7 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
                     r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
         "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, expected 2"),
         "empty.csv": (rows + "0.0040,\n", r"empty\.csv: line 42, column 'Pressure \[V\]': '' is not a number"),
+        "nan.csv": (rows + "0.0040,nan\n", r"nan\.csv: line 42, column 'Pressure \[V\]': nan is not a finite"),
     }
     for name, (body, msg) in cases.items():
         p = tmp_path / name
@@ -208,6 +209,10 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
     with pytest.raises(SourceError, match=r"mapped column 'Pressure \[V\]' \(analog.channels.p_cyl1\) is not in the "
                                           r"file; its columns: 'Time \[s\]', 'P \[V\]'"):
         CsvSource(p, m)
+    m.write_text('[csv]\ntime_column = "Time [s]"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\nquantise_step = 1e-5\n')
+    with pytest.raises(SourceError, match=r"analog.channels.p_cyl1: quantise_step = 1e-05 gives codes from -99999 to "
+                                          r"99991, outside int16"):
+        list(CsvSource(p, m).blocks())
     m.write_text('[csv]\ndelimiter = "|"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\n')
     with pytest.raises(SourceError, match=r"csv.delimiter = '\|'; use one of"):
         CsvSource(p, m)
