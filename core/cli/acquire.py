@@ -282,10 +282,10 @@ def add_import(sub) -> None:
     readers = _file_sources()
     p = add_command(
         sub, "import", run_import,
-        help="import a TDMS, CSV or CAN log (.blf .asc .log .trc) file into an MCAP recording",
+        help="import a TDMS, text/CSV (.csv .tsv .txt) or CAN log (.blf .asc .log .trc) file into an MCAP recording",
         description=(
             "Turn a foreign recording into the same raw blocks a live recording holds. "
-            "TDMS (LabVIEW/NI, needs the tdms extra) and CSV files need a mapping file "
+            "TDMS (LabVIEW/NI, needs the tdms extra) and text/CSV exports need a mapping file "
             "(--map, docs/importing.md) from their channel names to roles; CAN logs are "
             "decoded with the tooth-stream layout (docs/can-frame-layout.md), frames of "
             "other identifiers are ignored. An existing output is never overwritten."
@@ -294,7 +294,8 @@ def add_import(sub) -> None:
             "examples:\n"
             "  crankpress import run.tdms --map bed.toml -o recordings/run.mcap\n"
             "  crankpress import vehicle.blf -o recordings/vehicle.mcap --tooth-id 0x3A0\n"
-            "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap"
+            "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap\n"
+            "  crankpress import export.txt --map bench.toml -o recordings/bench.mcap"
         ),
     )
     add_input(p, "file", expects="a file of one of the known suffixes ("
@@ -440,6 +441,9 @@ def run_info(args) -> int:
     print("topics:")
     for t in topics:
         print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
+    if any(t.topic == "/raw/adc" for t in topics):
+        print("analogue channels:")
+        print("\n".join(_analog_lines(rec)))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():
@@ -452,6 +456,25 @@ def run_info(args) -> int:
         print(f"  {section}:")
         print("\n".join(_fmt_section(value)))
     return 0
+
+
+def _analog_lines(rec) -> list:
+    """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
+    block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+    if block is None:
+        return ["  (no analogue block)"]
+    md = rec.metadata
+    found = {**{r: v for r, v in (md.get("sensors", {}).get("adc", {}) or {}).items() if isinstance(v, dict)},
+             **(md.get("csv", {}).get("analog", {}) or {})}
+    stored = "int16 codes" if block.codes.dtype.kind == "i" else f"{block.codes.dtype.name} samples"
+    source = md.get("source", {})
+    default = f"as the source wrote it ({source.get('name', '?') if isinstance(source, dict) else source})"
+    lines = []
+    for ch in block.channels:
+        src = found[ch.name].get("scaling", default) if isinstance(found.get(ch.name), dict) else default
+        lines.append(f"  {ch.name:<8} {stored}, value = (x * {ch.volts_per_code:.9g} + {ch.volts_offset:.9g}) "
+                     f"* {ch.unit_per_volt:.9g} + {ch.unit_offset:.9g} {ch.unit}; scaling: {src}")
+    return lines
 
 
 def add_recover(sub) -> None:
