@@ -10,6 +10,16 @@ Crank angle
 Cylinder-local angle
     ``theta_local_deg = wrap(theta_deg - FIRING_TDC_DEG[c])`` in ``[-360, 360)``:
     0 = that cylinder's firing TDC, -180 = its intake BDC, +180 = its expansion BDC.
+TDC offset
+    ``tdc_offset_deg`` (engine description, recording metadata ``engine`` section,
+    ``PipelineConfig``) is where the angle reference lies: the 1 ppr index edge of an
+    encoder, or the reference tooth of a crank wheel, is ``tdc_offset_deg`` crank deg
+    AFTER the firing TDC of cylinder 1 (see :data:`TDC_OFFSET_CONVENTION`). Mark ``k`` of
+    revolution ``r`` is then at ``360 r + tdc_offset_deg + mark_deg[k]`` (plus 0 or 360,
+    the firing/gas-exchange decision). Processing a recording whose index lies at
+    ``+phi`` with ``tdc_offset_deg = 0`` puts every angle ``phi`` too early (bias ``-phi``).
+    ``cylinder_tdc_offset_deg[c]`` corrects one cylinder's firing TDC: it fires at
+    ``FIRING_TDC_DEG[c] + cylinder_tdc_offset_deg[c]``.
 Time
     Counter ticks of the 80 MHz timebase are the sample-accurate clock of a recording.
     MCAP ``log_time`` is integer nanoseconds since the recording's start trigger.
@@ -37,6 +47,9 @@ FIRING_TDC_DEG = (0.0, 240.0, 480.0)
 CYCLE_START_DEG = -120.0
 #: Firing order, 1-based cylinder numbers.
 FIRING_ORDER = (1, 2, 3)
+#: Sign convention of ``tdc_offset_deg`` (the module docstring has the whole rule).
+TDC_OFFSET_CONVENTION = ("tdc_offset_deg > 0: the index edge (or reference tooth) lies that many crank deg "
+                         "after the firing TDC of cylinder 1")
 #: Counter timebase of the test bed's counter card, Hz.
 COUNTER_TIMEBASE_HZ = 80_000_000
 #: Width of the free-running counters, bits.

@@ -70,18 +70,38 @@ def cycles_init(config: CyclesConfig | None = None, fine_step_deg: float = 0.1,
     """Initial state for grids of the given steps (as in :class:`.PressureConfig`)."""
     cfg = config if config is not None else CyclesConfig()
     tdc = cfg.firing_tdc_deg
-    if list(tdc) != sorted(tdc) or tdc[0] != 0.0:
-        raise ValueError(f"firing_tdc_deg must be ascending from 0, got {tdc}")
+    if tdc[0] != 0.0 or len(set(tdc)) != len(tdc) or not all(0.0 <= t < CYCLE_DEG for t in tdc):
+        raise ValueError(f"firing_tdc_deg must start with 0 (cylinder 1) and hold distinct angles in "
+                         f"[0, 720) deg, got {tdc}")
     return CyclesState(cfg, len(tdc), GridBuffer(fine_step_deg), GridBuffer(grid_step_deg),
                        phase_deg=cfg.phase_deg)
 
 
-@functools.lru_cache(maxsize=8)
-def _local_grid(step_deg: float, n: int) -> np.ndarray:
-    """Local angles of a cylinder cycle window, -360 .. 360 deg (shared, read-only)."""
+@functools.lru_cache(maxsize=32)
+def _local_grid(step_deg: float, n: int, offset_deg: float = 0.0) -> np.ndarray:
+    """Local angles of a cylinder cycle window, -360 .. 360 deg, plus ``offset_deg`` (the grid
+    point nearest a firing TDC that is not on the grid lies ``offset_deg`` from it); shared, read-only."""
     th = (np.arange(n) - (n - 1) // 2) * step_deg
+    if offset_deg:
+        th = th + offset_deg
     th.setflags(write=False)
     return th
+
+
+def _grid_offset_deg(tdc_deg: float, step_deg: float) -> float:
+    """Local angle of the grid point nearest the firing TDC ``tdc_deg``: 0 on the grid, else
+    within half a step (what the cycle window, cut on the grid, is shifted by)."""
+    x = (tdc_deg - 360.0) / step_deg
+    off = (round(x) - x) * step_deg
+    return 0.0 if abs(off) < 1e-9 else float(off)
+
+
+def _time_at(t: np.ndarray, i: int, frac: float) -> float:
+    """Time at fractional grid index ``i + frac`` (linear between grid points)."""
+    if frac == 0.0:
+        return float(t[i])
+    i0 = i + int(np.floor(frac))
+    return float(t[i0] + (i + frac - i0) * (t[i0 + 1] - t[i0]))
 
 
 def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
@@ -100,16 +120,18 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
     pf, iaf, badf = peg_batch(state, fine, c, a, nf, xp, fp, kidx, 3)
     pg, iag, badg = peg_batch(state, grid, c, a, ng, xp, fp, kidx, 3)
     fpl, al = fp.tolist(), a.tolist()
-    th_f, th_g = _local_grid(fine.step_deg, nf), _local_grid(grid.step_deg, ng)
+    off_f, off_g = _grid_offset_deg(tdc_c, fine.step_deg), _grid_offset_deg(tdc_c, grid.step_deg)
+    th_f, th_g = _local_grid(fine.step_deg, nf, off_f), _local_grid(grid.step_deg, ng, off_g)
     i_tdc = (nf - 1) // 2 - fine.store_first
+    frac_tdc = -off_f / fine.step_deg
     res, runs, run0 = [], [], None
     for w, k in enumerate(ks):
         f0, f1, f2 = fpl[w:w + 3]
         if badf[w] == -1 and badg[w] == -1 and f0 == f0 and f1 == f1 and f2 == f2:  # (NaN: knot missing)
             if run0 is None:
                 run0 = w
-            res.append(CylinderCycle(k, c + 1, al[w] + 360.0, float(fine.store_t[iaf[w] + i_tdc]), th_f, pf[w],
-                                     th_g, pg[w], fp[w:w + 3].copy()))
+            t_tdc = _time_at(fine.store_t, iaf[w] + i_tdc, frac_tdc)
+            res.append(CylinderCycle(k, c + 1, al[w] + 360.0, t_tdc, th_f, pf[w], th_g, pg[w], fp[w:w + 3].copy()))
             continue
         if run0 is not None:
             runs.append((run0, pf[run0:w]))

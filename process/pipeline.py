@@ -25,10 +25,11 @@ gap of the first synchronised revolution).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
-from ..engine import EngineGeometry
+from ..engine import EngineDescription, EngineGeometry, resolve_engine
 from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
@@ -81,6 +82,17 @@ class PipelineConfig:
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
         Crank-angle grid step of the encoder path, deg.
+    geometry : EngineGeometry
+        The engine (volumes for IMEP, heat release; nominal firing TDCs).
+    tdc_offset_deg : float
+        The 1 ppr index edge (encoder path) or the reference tooth (wheel) lies this many
+        crank deg after the firing TDC of cylinder 1
+        (:data:`crankpress.conventions.TDC_OFFSET_CONVENTION`); the encoder path adds it to
+        every mark angle, so that every derived angle is in the convention frame.
+    cylinder_tdc_offset_deg : tuple of float, optional
+        Per-cylinder correction of the firing TDC: cylinder ``c`` fires at
+        ``geometry.firing_tdc_deg[c] + cylinder_tdc_offset_deg[c]`` (None: no correction).
+        The correction of cylinder 1 moves the frame itself (0 deg stays its firing TDC).
     """
 
     kind: str = "encoder"
@@ -91,19 +103,46 @@ class PipelineConfig:
     cycles: CyclesConfig | None = None
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
+    tdc_offset_deg: float = 0.0
+    cylinder_tdc_offset_deg: tuple | None = None
 
     @classmethod
-    def from_metadata(cls, metadata: dict, **kwargs) -> PipelineConfig:
-        """Config with the engine geometry of a recording's ``engine`` metadata section."""
-        eng = metadata.get("engine", {})
-        names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
-        geo = EngineGeometry(**{k: eng[k] for k in names if k in eng},
-                             **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
-        return cls(geometry=geo, **kwargs)
+    def from_metadata(cls, metadata: dict, engine: EngineDescription | None = None, **kwargs) -> PipelineConfig:
+        """Config with the engine of a recording: ``engine`` (e.g. an ``--engine`` file) if
+        given, else the ``engine`` metadata section, else the built-in defaults
+        (:func:`crankpress.engine.resolve_engine`): geometry and TDC offsets."""
+        desc, _ = resolve_engine(metadata, engine)
+        return cls.from_engine(desc, **kwargs)
+
+    @classmethod
+    def from_engine(cls, engine: EngineDescription, **kwargs) -> PipelineConfig:
+        """Config with an engine description's geometry and TDC offsets."""
+        return cls(geometry=engine.geometry, tdc_offset_deg=engine.tdc_offset_deg,
+                   cylinder_tdc_offset_deg=engine.cylinder_tdc_offset_deg, **kwargs)
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        corr = self.cylinder_tdc_offset_deg
+        if corr is not None and len(corr) != self.geometry.n_cylinders:
+            raise ValueError(f"cylinder_tdc_offset_deg has {len(corr)} entries, the engine has "
+                             f"{self.geometry.n_cylinders} cylinders")
+
+    @property
+    def index_angle_deg(self) -> float:
+        """Convention-frame angle of the index edge: ``tdc_offset_deg`` less the correction of
+        cylinder 1, deg (what the encoder path adds to every mark angle)."""
+        corr = self.cylinder_tdc_offset_deg
+        return float(self.tdc_offset_deg - (corr[0] if corr is not None else 0.0))
+
+    @property
+    def firing_tdc_deg(self) -> tuple:
+        """Corrected firing TDC of every cylinder in the convention frame, deg."""
+        tdc = self.geometry.firing_tdc_deg
+        corr = self.cylinder_tdc_offset_deg
+        if corr is None:
+            return tuple(float(t) for t in tdc)
+        return tuple(float(t + c - corr[0]) for t, c in zip(tdc, corr))
 
 
 @dataclass(frozen=True)
@@ -125,14 +164,25 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
         return PipelineState(cfg, EdgeState(), RevolutionState(), None, None, None)
     ppr = cfg.calibration.ppr if cfg.calibration is not None else 360
-    kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
+    marks = _marks_in_frame(cfg.calibration, ppr, cfg.index_angle_deg)
+    kin = kinematics_init(marks, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     pressure = cycles = None
     if cfg.with_pressure:
         pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
-        cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=tuple(cfg.geometry.firing_tdc_deg))
-        pressure = pressure_init(cfg.calibration, pcfg, timebase_hz)
+        cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=cfg.firing_tdc_deg)
+        pressure = pressure_init(marks, pcfg, timebase_hz)
         cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
     return PipelineState(cfg, EdgeState(), RevolutionState(ppr=ppr), kin, pressure, cycles)
+
+
+def _marks_in_frame(calibration: EncoderCalibration | None, ppr: int, index_deg: float) -> EncoderCalibration:
+    """The mark table with the index edge at ``index_deg`` (the one place the TDC offset enters
+    the encoder path: every node ``360 r + mark_deg[k]`` then lies in the convention frame,
+    up to the 0/360 deg firing-TDC decision)."""
+    cal = calibration if calibration is not None else EncoderCalibration.nominal(ppr)
+    if index_deg == 0.0:
+        return cal
+    return dataclasses.replace(cal, mark_deg=cal.mark_deg + index_deg)
 
 
 def _phase(state: PipelineState) -> float | None:
