@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine import EngineDescription, EngineFileError
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from .sampled_edges import counter_block, extract_edges, find_gaps, tooth_block
 from .sources import Option, Source, SourceError
@@ -52,6 +53,8 @@ else:  # pragma: no cover
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "ANALOG_ROLES"]
 
+#: Tables of an engine description a mapping may hold (docs/engine.md).
+ENGINE_SECTIONS = ("engine", "operating_point")
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
@@ -72,6 +75,8 @@ class ImportMap:
     sampled: dict = field(default_factory=dict)
     csv: dict = field(default_factory=dict)
     text: str = ""
+    #: The ``[engine]`` (+ ``[operating_point]``) tables as an engine description, None if absent.
+    engine: EngineDescription | None = None
 
     def entries(self):
         """``(where-in-mapping, table)`` of every mapped source channel."""
@@ -126,11 +131,17 @@ def load_map(path) -> ImportMap:
         if section in data and not isinstance(data[section], dict):
             raise SourceError(f"mapping {path}: {section} = {data[section]!r} is a {type(data[section]).__name__}; "
                               f"[{section}] must be a table (docs/importing.md)")
-    unknown = sorted(set(data) - {"counters", "analog", "sampled", "csv"})
+    unknown = sorted(set(data) - {"counters", "analog", "sampled", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
-                          "known: counters, analog, sampled, csv")
+                          f"known: counters, analog, sampled, csv, {', '.join(ENGINE_SECTIONS)}")
     m = ImportMap(text=text, csv=data.get("csv", {}))
+    if any(k in data for k in ENGINE_SECTIONS):
+        try:
+            m.engine = EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
+                                                     f"mapping {path}")
+        except EngineFileError as exc:
+            raise SourceError(str(exc)) from None
     for role, t in data.get("counters", {}).items():
         if role not in ("rev", "deg"):
             raise SourceError(f"mapping: counter role must be rev or deg, got {role!r}")

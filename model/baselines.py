@@ -104,6 +104,8 @@ class PhysicalInverse:
     Parameters
     ----------
     geometry : EngineGeometry, optional
+        The engine of the training recording (firing TDCs corrected); None = the built-in
+        default engine. Stored with the fitted constants.
     input_index : int
         Which input column is the crank acceleration (rad/s^2).
     theta0_deg, step_deg : float
@@ -189,12 +191,21 @@ class PhysicalInverse:
         return state, self._pressure_bar(alpha, s[idx], np.abs(s).max())
 
     def to_dict(self) -> dict:
-        """Settings and fitted constants (the geometry is not stored: the default engine)."""
+        """Settings, fitted constants and the geometry (``None``: the default engine)."""
         doc = {k: v for k, v in asdict(self).items() if k != "geometry"}
         doc["eps_fractions"] = [float(v) for v in doc["eps_fractions"]]
-        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in doc.items()}
+        out = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in doc.items()}
+        g = self.geometry
+        out["geometry"] = None if g is None else {
+            "bore_m": g.bore_m, "stroke_m": g.stroke_m, "conrod_m": g.conrod_m,
+            "compression_ratio": g.compression_ratio, "n_cylinders": g.n_cylinders,
+            "firing_tdc_deg": [float(t) for t in g.firing_tdc_deg]}
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> PhysicalInverse:
-        """Inverse of :meth:`to_dict`."""
-        return cls(**{**data, "eps_fractions": tuple(data["eps_fractions"])})
+        """Inverse of :meth:`to_dict` (files without ``geometry``: the default engine)."""
+        geo = data.get("geometry")
+        if geo is not None:
+            geo = EngineGeometry(**{**geo, "firing_tdc_deg": tuple(geo["firing_tdc_deg"])})
+        return cls(**{**data, "eps_fractions": tuple(data["eps_fractions"]), "geometry": geo})

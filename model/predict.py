@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..conventions import CYCLE_DEG, CYCLE_START_DEG, FIRING_TDC_DEG
+from ..conventions import CYCLE_DEG, CYCLE_START_DEG
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
 from .evaluate import cycle_errors
@@ -23,7 +23,8 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
     Yields ``(topic, block)``; the measured merged trace is written beside it.
     """
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
-    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg)
+    tdc_deg = cs.engine.corrected_geometry().firing_tdc_deg
+    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg, firing_tdc_deg=tdc_deg)
     nan = float("nan")
     for i, k in enumerate(cs.cycles):
         t0 = float(cs.time_s[i])
@@ -31,14 +32,17 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
         yield PREDICTED_MERGED_TOPIC, B.MergedPressure(int(k), theta0, cs.step_deg, pred[i].astype(np.float64), t0)
         yield "/derived/merged", B.MergedPressure(int(k), theta0, cs.step_deg, cs.merged_bar[i], t0)
         for c in range(m.pmax_pred_bar.shape[1]):
-            tdc = CYCLE_DEG * round((theta0 - CYCLE_START_DEG) / CYCLE_DEG) + FIRING_TDC_DEG[c]
+            tdc = CYCLE_DEG * round((theta0 - CYCLE_START_DEG) / CYCLE_DEG) + tdc_deg[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
                 int(k), c + 1, tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
                 nan, nan, nan, nan, nan, nan, t0, method)
 
 
-def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False) -> int:
+def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None) -> int:
     """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
+
+    ``engine`` = ``(EngineDescription, provenance note)`` overrides the recording's engine
+    (e.g. an ``--engine`` file); the output stores the engine used and the note.
 
     ``out_path`` is written atomically and must be neither input (:mod:`crankpress.recording.output`).
     """
@@ -49,6 +53,8 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
 
     bundle = load_bundle(model_path)
     cs = load_cycles(processed_path)
+    if engine is not None:
+        cs = cs.with_engine(*engine)
     meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
                           "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),

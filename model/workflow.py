@@ -100,7 +100,7 @@ class Bundle:
 
 
 def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
-                       baselines: bool = True, scaling: Scaling | None = None) -> dict:
+                       baselines: bool = True, scaling: Scaling | None = None, geometry=None) -> dict:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
@@ -112,8 +112,8 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
         est["teacher forced"] = TeacherForced(narx, ragd, scaling)
         alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
         if alpha:
-            est["physical inverse"] = PhysicalInverse(input_index=alpha[0], theta0_deg=theta0_deg,
-                                                      step_deg=step_deg)
+            est["physical inverse"] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
+                                                      theta0_deg=theta0_deg, step_deg=step_deg)
     est["average cycle"] = AverageCycle()
     return est
 
@@ -138,7 +138,7 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
         estimators = default_estimators(
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
             ragd=ragd or RagdConfig(theta0_deg=theta0), theta0_deg=theta0, step_deg=cs.step_deg,
-            baselines=baselines, scaling=scaling)
+            baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry())
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
     curves = {}
     for name, est in estimators.items():
@@ -169,7 +169,9 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
     preds = predictions(bundle, cs)
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     theta0 = cycle_theta0_deg(cs)
-    per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg)
+    tdc = cs.engine.corrected_geometry().firing_tdc_deg
+    per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg,
+                                 firing_tdc_deg=tdc)
                  for m, p in preds.items()}
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 

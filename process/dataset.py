@@ -8,7 +8,7 @@ cycle ``i`` of every array lines up sample for sample.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,14 +63,30 @@ class CycleSet:
     def step_deg(self) -> float:
         return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
 
+    @property
+    def engine(self):
+        """The recording's :class:`~crankpress.engine.EngineDescription` (its ``engine``
+        metadata, else the built-in defaults)."""
+        from ..engine import resolve_engine
+
+        return resolve_engine(self.metadata)[0]
+
+    def with_engine(self, engine, note: str) -> CycleSet:
+        """The same cycles described by another engine (e.g. an ``--engine`` file): its
+        ``engine`` metadata replaced and ``note`` as the provenance of the engine."""
+        prov = {**self.metadata.get("provenance", {}), "engine": note}
+        return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(), "provenance": prov})
+
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
-        """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N)."""
-        from .pipeline import PipelineConfig
+        """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N),
+        with the recording's engine (geometry, corrected firing TDCs, crankcase pressure)."""
         from .synthesis import inertia_from_metadata, synthesised_acceleration_rad_s2
 
-        geo = PipelineConfig.from_metadata(self.metadata).geometry
+        engine = self.engine
+        geo = engine.corrected_geometry()
         inertia = inertia_kg_m2 or inertia_from_metadata(self.metadata)
-        return np.stack([synthesised_acceleration_rad_s2(self.theta_deg[i], self.pressure_bar[i], geo, inertia)
+        return np.stack([synthesised_acceleration_rad_s2(self.theta_deg[i], self.pressure_bar[i], geo, inertia,
+                                                         engine.crankcase_pressure_bar)
                          for i in range(len(self))]) if len(self) else np.zeros((0, self.theta_deg.shape[1]))
 
 

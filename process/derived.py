@@ -37,7 +37,7 @@ def sha256_of(path, chunk: int = 1 << 20) -> str:
 
 
 def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_name: str,
-                     source_sha256: str | None = None) -> tuple[dict, list]:
+                     source_sha256: str | None = None, provenance: dict | None = None) -> tuple[dict, list]:
     """Metadata and attachments of a derived recording.
 
     Parameters
@@ -51,6 +51,9 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
     source_sha256 : str, optional
         SHA-256 of the finished raw file; None = live processing beside a recording that
         is still being written (provenance ``live: True``, no digest or settings).
+    provenance : dict, optional
+        More provenance notes, e.g. ``{"engine": "--engine bed3.toml (overrides the
+        recording's metadata)"}`` (where the engine description used came from).
 
     Returns
     -------
@@ -68,6 +71,7 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
     if source_sha256 is not None:
         prov.update({"step_deg": config.step_deg} if kind == "encoder" else {"frame": WHEEL_FRAME})
         prov["crankpress"] = __version__
+    prov.update(provenance or {})
     metadata["provenance"] = prov
     attachments = [(_ATTACHMENT[kind], "application/json", cal.to_json().encode())] if cal is not None else []
     return metadata, attachments
@@ -75,7 +79,7 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
 
 def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_name: str,
                  source_sha256: str | None = None, overwrite: bool = False, inputs=(),
-                 keep_partial_as=None) -> Recorder:
+                 keep_partial_as=None, provenance: dict | None = None) -> Recorder:
     """Open a derived recording at ``path``, its metadata from :func:`derived_metadata`.
 
     Write the derived blocks with the recorder's ``write`` (e.g. as a
@@ -84,12 +88,12 @@ def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_
     ``keep_partial_as`` are the recorder's.
     """
     metadata, attachments = derived_metadata(config, source_metadata=source_metadata, source_name=source_name,
-                                             source_sha256=source_sha256)
+                                             source_sha256=source_sha256, provenance=provenance)
     return Recorder(path, metadata, attachments, overwrite=overwrite, inputs=inputs, keep_partial_as=keep_partial_as)
 
 
 def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadata: dict,
-                  overwrite: bool = False) -> None:
+                  overwrite: bool = False, provenance: dict | None = None) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source``.
 
     The file appears only when complete: it is written to an exclusive temporary file
@@ -105,6 +109,7 @@ def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadat
     """
     source, dst = Path(source), Path(dst)
     with open_derived(dst, config, source_metadata=source_metadata, source_name=source.name,
-                      source_sha256=sha256_of(source), overwrite=overwrite, inputs=(source,)) as out:
+                      source_sha256=sha256_of(source), overwrite=overwrite, inputs=(source,),
+                      provenance=provenance) as out:
         for d in blocks:
             out.write(d)

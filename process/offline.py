@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..engine import resolve_engine
 from ..recording import blocks as B
 from ..recording.output import check_output
 from ..recording.reader import open_recording
@@ -74,7 +75,8 @@ def _with_progress(blocks, bar):
 
 
 def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
-                      progress: bool = True, listeners=()) -> ProcessSummary:
+                      progress: bool = True, listeners=(), engine=None, engine_note: str | None = None
+                      ) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -97,6 +99,10 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         Show a progress bar.
     listeners : sequence of callables
         Each gets every derived block too (e.g. a viewer).
+    engine : EngineDescription, optional
+        Overrides the recording's engine metadata (an ``--engine`` file); the derived file
+        stores the engine used and, in its provenance, where it came from (``engine_note``,
+        default :func:`crankpress.engine.resolve_engine`'s).
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
@@ -107,7 +113,9 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     except ValueError as e:
         raise ValueError(f"{src}: {e}") from None
     raw = _raw_topics(src, topics, kind)
-    config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg)
+    desc, note = resolve_engine(rec.metadata, engine)
+    config = PipelineConfig.from_engine(desc, kind=kind, calibration=calibration, step_deg=step_deg)
+    source_metadata = {**rec.metadata, "engine": desc.to_metadata()}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
@@ -119,7 +127,8 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     blocks = _with_progress(coalesce((b for _, _, b in rec.iter_messages(raw)), COALESCE_S), bar)
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
-                      source_metadata=rec.metadata, overwrite=overwrite)
+                      source_metadata=source_metadata, overwrite=overwrite,
+                      provenance={"engine": engine_note or note})
     finally:
         bar.close()
     summary.wall_s = time.perf_counter() - start

@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     from ..demo import add_demo
     from .acquire import COMMANDS as ACQUIRE
+    from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
     from .process import COMMANDS as PROCESS
     from .viewer import COMMANDS as VIZ
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
-    for add in ACQUIRE + PROCESS + MODEL + VIZ:
+    for add in ACQUIRE + ENGINE + PROCESS + MODEL + VIZ:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)

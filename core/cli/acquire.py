@@ -11,6 +11,7 @@ import threading
 import warnings
 from pathlib import Path
 
+from .engine import add_engine_option
 from .options import add_command, add_input, add_output, add_write_options
 
 DEFAULT_DIR = Path("recordings")
@@ -58,9 +59,32 @@ def _add_source_options(parser, classes, title) -> None:
             seen.add(o.flag)
 
 
+#: Options whose value, when given to ``record`` with a hardware source, is the recorded test point.
+_TEST_POINT_FLAGS = ("rpm", "load")
+
+
 def _option_values(cls, args) -> dict:
     """Keyword arguments of ``cls.from_options`` from the parsed command line."""
-    return {o.keyword: getattr(args, o.keyword, o.default) for o in cls.options}
+    values = {}
+    for o in cls.options:
+        v = getattr(args, o.keyword, o.default)
+        values[o.keyword] = o.default if v is None and o.keyword in _TEST_POINT_FLAGS else v
+    return values
+
+
+def _engine_metadata(args, source, mapped=None) -> dict:
+    """The ``engine`` and ``test_point`` sections a hardware or imported recording stores:
+    ``--engine`` > the mapping's ``[engine]`` > the source's own; nothing when none says."""
+    from .engine import engine_override, test_point_section
+
+    desc = engine_override(args) or mapped
+    extra = {}
+    if desc is not None:
+        extra["engine"] = desc.to_metadata()
+    tp = test_point_section(desc, getattr(args, "rpm", None), getattr(args, "load", None))
+    if tp is not None:
+        extra["test_point"] = {**source.metadata().get("test_point", {}), **tp}
+    return extra
 
 
 def _record_class(args):
@@ -103,6 +127,11 @@ def add_record(sub) -> None:
                    help=f"acquisition source: {', '.join(live)} (default: sim, the simulated test bed)")
     add_write_options(p, "output .mcap (default: recordings/<test point>.mcap)")
     _add_source_options(p, live.values(), lambda cls: f"--source {cls.name}: {cls.description}")
+    g = p.add_argument_group("your engine (hardware sources)")
+    add_engine_option(g, "the built-in defaults (not with --source sim: its engine is its --config)")
+    for action in p._actions:  # --rpm / --load: None = not given (a hardware source's test point is then unknown)
+        if action.dest in _TEST_POINT_FLAGS:
+            action.default = None
     g = p.add_argument_group("live processing")
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
@@ -119,20 +148,23 @@ def _make_source(args):
     return cls.from_options(**_option_values(cls, args))
 
 
-def _live_processing(args, source, out, viewer_listeners):
+def _live_processing(args, source, out, viewer_listeners, extra=None):
     """The pipeline as a listener writing a derived recording beside the raw one."""
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
     from ..process.pipeline import LivePipeline, PipelineConfig
+    from .engine import resolve_for
 
-    meta = source.metadata()
+    meta = {**source.metadata(), **(extra or {})}
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
-    config = PipelineConfig.from_metadata(meta, calibration=cal)
+    desc, note = resolve_for(meta)
+    config = PipelineConfig.from_engine(desc, calibration=cal)
     from ..recording.output import incomplete_path
 
     path = out.with_name(out.stem + "_processed.mcap")
-    derived = open_derived(path, config, source_metadata=meta, source_name=out.name, overwrite=args.overwrite,
-                           inputs=_record_inputs(args), keep_partial_as=incomplete_path(path))
+    derived = open_derived(path, config, source_metadata={**meta, "engine": desc.to_metadata()},
+                           source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
+                           keep_partial_as=incomplete_path(path), provenance={"engine": note})
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
@@ -215,22 +247,27 @@ def run_record(args) -> int:
     from ..recording.output import incomplete_path
 
     out = args.output or _default_output(args)
+    if args.source == "sim" and getattr(args, "engine", None) is not None:
+        raise ValueError(f"--engine {args.engine}: the simulated test bed's engine is its own configuration; "
+                         "write it with `crankpress sim-config -o bed.toml`, edit [engine] there and pass "
+                         "--config bed.toml (--engine is for hardware sources)")
     if _refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
     from .viewer import block_listener, open_job_viewer
 
     source = _make_source(args)
+    extra = {} if args.source == "sim" else _engine_metadata(args, source)
     viewer = open_job_viewer(args, out.name, raw=True)
     listeners = block_listener(viewer, adc_stride=10)
     live = derived = None
     if getattr(args, "process", False):
-        live, derived = _live_processing(args, source, out, listeners)
+        live, derived = _live_processing(args, source, out, listeners, extra)
         listeners = [live]
     try:
         with source:
             summary, stopped = _record_interruptible(
                 source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
-                inputs=_record_inputs(args), keep_partial_as=incomplete_path(out))
+                inputs=_record_inputs(args), keep_partial_as=incomplete_path(out), extra_metadata=extra)
         if live is not None:
             if stopped is None:
                 live.finish()
@@ -302,6 +339,12 @@ def add_import(sub) -> None:
               help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     add_write_options(p, "output .mcap", required=True)
+    g = p.add_argument_group("your engine and test point")
+    add_engine_option(g, "the mapping's [engine] table")
+    g.add_argument("--rpm", type=float, default=None,
+                   help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
+    g.add_argument("--load", type=float, default=None,
+                   help="engine load (brake torque) of the recording, N m (overrides [operating_point] load_nm)")
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
 
 
@@ -313,13 +356,19 @@ def _import_source(args):
 
 
 def run_import(args) -> int:
-    inputs = (args.file, *(p for p in (getattr(args, "mapping", None),) if p is not None))
+    inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if _refuses_existing(args.output, args.overwrite, inputs):
         return 2
+    for flag, value in (("--rpm", args.rpm), ("--load", args.load)):
+        if value is not None and not (value == value and abs(value) != float("inf")) or (
+                flag == "--rpm" and value is not None and value <= 0):
+            raise ValueError(f"{flag} {value}: must be a finite number{' > 0' if flag == '--rpm' else ''}")
     source = _import_source(args)
+    mapping = getattr(source, "map", None)
+    extra = _engine_metadata(args, source, getattr(mapping, "engine", None))
     with source:
         summary, stopped = _record_interruptible(source, args.output, overwrite=args.overwrite,
-                                                 progress=not args.quiet, inputs=inputs)
+                                                 progress=not args.quiet, inputs=inputs, extra_metadata=extra)
     if stopped is not None:
         print(f"interrupted by {stopped}: nothing written to {args.output} (run the import again)", file=sys.stderr)
         return 130

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ..model.workflow import INPUTS
+from .engine import add_engine_option, engine_override, resolve_for
 from .options import add_command, add_input, add_output, add_quiet, add_write_options
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
@@ -79,6 +80,7 @@ def add_train(sub) -> None:
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
+    add_engine_option(p, "the processed recording's engine (synthesised acceleration, physical inverse)")
     add_quiet(p)
     from .viewer import add_viewer_argument
 
@@ -116,7 +118,7 @@ def run_train(args) -> int:
             check_output(path, inputs=(args.file,), what="a model")
         except FileExistsError:
             raise FileExistsError(f"{path} exists; choose another -o stem") from None
-    cs = load_cycles(args.file)
+    cs = cycles_with_engine(args, load_cycles(args.file))
     split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
                       n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
@@ -137,6 +139,27 @@ def run_train(args) -> int:
     print(format_table(summaries, "text"))
     print(PAPER_NOTE)
     return 0
+
+
+def cycles_with_engine(args, cs):
+    """The CycleSet with the engine of ``--engine`` (else its own; a stderr warning when none)."""
+    desc, note = resolve_for(cs.metadata, engine_override(args))
+    return cs.with_engine(desc, note)
+
+
+def test_point_text(cs) -> str:
+    """``1000 rpm, 10 Nm`` from the recording's test point; the speed measured from the cycles
+    (mean crank speed) when the recording does not say, the load ``? Nm`` then."""
+    import numpy as np
+
+    tp = cs.metadata.get("test_point", {}) or {}
+    speed = tp.get("speed_rpm")
+    if speed is None:
+        speed_text = f"{float(np.mean(cs.omega_rad_s)) * 60.0 / (2.0 * np.pi):.0f} rpm measured"
+    else:
+        speed_text = f"{speed:g} rpm"
+    load = tp.get("load_nm")
+    return f"{speed_text}, {'?' if load is None else format(load, 'g')} Nm"
 
 
 def show_training(args, bundle, cs, index, name: str) -> None:
@@ -176,6 +199,7 @@ def add_evaluate(sub) -> None:
     add_input(p, "model", expects="a model .json", help="model JSON (from `crankpress train`)")
     add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
+    add_engine_option(p, "the processed recording's engine")
 
 
 def scored_index(bundle, cs):
@@ -197,12 +221,10 @@ def run_evaluate(args) -> int:
     from ..process.dataset import load_cycles
 
     bundle = load_bundle(args.model)
-    cs = load_cycles(args.file)
+    cs = cycles_with_engine(args, load_cycles(args.file))
     index, which = scored_index(bundle, cs)
     summaries, _ = evaluate(bundle, cs, index)
-    tp = cs.metadata.get("test_point", {})
-    print(f"{args.model.name} on {args.file.name} ({tp.get('speed_rpm', '?')} rpm, {tp.get('load_nm', '?')} Nm): "
-          f"{len(index)} {which} cycles")
+    print(f"{args.model.name} on {args.file.name} ({test_point_text(cs)}): {len(index)} {which} cycles")
     print(format_table(summaries, "markdown" if args.markdown else "text"))
     print(PAPER_NOTE)
     return 0
@@ -223,6 +245,7 @@ def add_predict(sub) -> None:
     add_input(p, "model", expects="a model .json", help="model JSON")
     add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
     add_write_options(p, "output MCAP", required=True, quiet=False)
+    add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
@@ -230,9 +253,11 @@ def add_predict(sub) -> None:
 
 def run_predict(args) -> int:
     from ..model.predict import write_predictions
+    from ..process.dataset import load_cycles
     from .viewer import open_job_viewer
 
-    n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite)
+    desc, note = resolve_for(load_cycles(args.file).metadata, engine_override(args))
+    n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite, engine=(desc, note))
     viewer = open_job_viewer(args, args.output.name, model=True)
     if viewer is not None:
         from ..model.predict import reconstruction_arrays

@@ -98,6 +98,9 @@ def add_process(sub) -> None:
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
+    from .engine import add_engine_option
+
+    add_engine_option(p)
     add_write_options(p)
     from .viewer import add_viewer_argument
 
@@ -113,9 +116,12 @@ def run_process(args) -> int:
     if not (math.isfinite(args.step) and args.step > 0):
         raise ValueError(f"--step must be > 0 deg (got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
-    check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration), overwrite=args.overwrite,
-                 what="a recording")
+    check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
+                 overwrite=args.overwrite, what="a recording")
+    from .engine import engine_override, resolve_for
+
     rec = open_recording(args.file)
+    engine, engine_note = resolve_for(rec.metadata, engine_override(args))
     try:
         kind = recording_kind(t.topic for t in rec.topics())
     except ValueError as e:
@@ -136,7 +142,7 @@ def run_process(args) -> int:
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet,
+                                progress=not args.quiet, engine=engine, engine_note=engine_note,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()

@@ -1,0 +1,89 @@
+"""The engine description at the front door: ``engine-config`` and the ``--engine`` option
+that import, record, process, train, evaluate and predict share (docs/engine.md)."""
+
+from __future__ import annotations
+
+import sys
+
+from .options import add_command, add_input, add_output, add_overwrite
+
+__all__ = ["add_engine_config", "add_engine_option", "engine_override", "resolve_for", "test_point_section"]
+
+
+def add_engine_option(parser, what: str = "the recording's engine metadata") -> None:
+    """``--engine ENGINE.toml``: an engine description that overrides ``what``."""
+    add_input(parser, "--engine", expects="an engine description .toml (from `crankpress engine-config`)",
+              help=f"engine description (TOML, docs/engine.md; `crankpress engine-config` writes one); "
+                   f"overrides {what}")
+
+
+def engine_override(args):
+    """The :class:`~crankpress.engine.EngineDescription` of ``--engine`` (None when not given)."""
+    from ..engine import load_engine
+
+    path = getattr(args, "engine", None)
+    return load_engine(path) if path is not None else None
+
+
+def resolve_for(metadata: dict, override=None, *, warn: bool = True):
+    """The engine to use for a recording and its provenance note (:func:`crankpress.engine.resolve_engine`);
+    with ``warn``, one stderr line when nothing describes the engine (naming the defaults used)."""
+    from ..engine import default_engine_warning, resolve_engine
+
+    desc, note = resolve_engine(metadata, override)
+    if warn and desc.is_default:
+        print(default_engine_warning(desc), file=sys.stderr)
+    return desc, note
+
+
+def test_point_section(desc, speed_rpm=None, load_nm=None) -> dict | None:
+    """The ``test_point`` metadata section of an imported or hardware recording: ``--rpm`` /
+    ``--load`` first, then the description's ``[operating_point]``; None when neither says."""
+    op = dict(desc.operating_point) if desc is not None else {}
+    if speed_rpm is not None:
+        op["speed_rpm"] = float(speed_rpm)
+    if load_nm is not None:
+        op["load_nm"] = float(load_nm)
+    if not op:
+        return None
+    tp = {"mode": op.get("mode", "test_point")}
+    tp.update({k: op[k] for k in ("speed_rpm", "load_nm") if k in op})
+    return tp
+
+
+def add_engine_config(sub) -> None:
+    p = add_command(
+        sub, "engine-config", run_engine_config,
+        help="write the default engine description (TOML) to edit for your engine",
+        description=(
+            "Write the engine description crankpress uses when a recording does not say "
+            "otherwise: bore, stroke, con-rod, compression ratio, cylinders and firing order, "
+            "the TDC offset of the encoder index, the encoder, pegging, sensors and the "
+            "operating point, each key commented (docs/engine.md). Edit it and pass it with "
+            "--engine to import, record, process, train, evaluate or predict, or copy its "
+            "[engine] table into an import mapping."
+        ),
+        epilog="example:\n  crankpress engine-config -o engine.toml\n"
+               "  crankpress process run.mcap --engine engine.toml -o run_processed.mcap",
+    )
+    add_output(p, "output .toml (default: print)")
+    add_overwrite(p)
+
+
+def run_engine_config(args) -> int:
+    from ..engine import EngineDescription
+
+    text = EngineDescription().to_toml()
+    if args.output is None:
+        print(text, end="")
+        return 0
+    from ..recording.output import atomic_output, check_output
+
+    check_output(args.output, overwrite=args.overwrite, what="an engine description")
+    with atomic_output(args.output, overwrite=args.overwrite, what="an engine description") as tmp:
+        tmp.write_text(text)
+    print(f"wrote {args.output}")
+    return 0
+
+
+COMMANDS = (add_engine_config,)
