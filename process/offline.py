@@ -135,6 +135,30 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     return summary
 
 
+def measured_speed_rpm(rec) -> float | None:
+    """Mean crank speed of a recording, rpm, measured from its data: the 1 ppr edges of a raw
+    encoder recording (revolutions over their time span) or the derived kinematics of a
+    processed one; None when it has neither."""
+    from .edges import EdgeState, edges_step
+
+    topics = {t.topic for t in rec.topics()}
+    if "/raw/encoder/rev" in topics:
+        state, first, last, n = EdgeState(), None, None, 0
+        for _, _, block in rec.iter_messages(["/raw/encoder/rev"]):
+            state, edges = edges_step(state, block)
+            if len(edges.ticks):
+                t = edges.seconds()
+                first = t[0] if first is None else first
+                last, n = t[-1], n + len(t)
+        if n >= 2 and last > first:
+            return 60.0 * (n - 1) / (last - first)
+    if "/derived/kinematics" in topics:
+        omega = [b.omega_rad_s for _, _, b in rec.iter_messages(["/derived/kinematics"])]
+        if omega:
+            return float(np.mean(np.concatenate(omega))) * 60.0 / (2.0 * np.pi)
+    return None
+
+
 def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
     lines = [f"wrote {s.path}",

@@ -322,6 +322,15 @@ class BlockLogger:
                        time_s=[b.time_s], crank_angle=[angle], cycle=[b.cycle])
 
 
+def test_point_title(test_point: dict) -> str:
+    """``1200 rpm, 15 Nm`` from a ``test_point`` metadata section (``?`` for what it does not say)."""
+    tp = test_point or {}
+    if tp.get("mode") == "coast_down":
+        return "coast-down"
+    speed, load = tp.get("speed_rpm"), tp.get("load_nm")
+    return f"{'?' if speed is None else format(speed, 'g')} rpm, {'?' if load is None else format(load, 'g')} Nm"
+
+
 def provenance_markdown(metadata: dict | None = None, *, source: str | None = None, extra: dict | None = None) -> str:
     """The text panel: test point and where the data came from (pure).
 
@@ -335,8 +344,8 @@ def provenance_markdown(metadata: dict | None = None, *, source: str | None = No
         More provenance lines, e.g. ``{"encoder calibration": "encoder.json", "model": "narx.npz"}``.
     """
     metadata = metadata or {}
-    lines = ["## Test point", ""]
     tp = metadata.get("test_point") or {}
+    lines = [f"## Test point: {test_point_title(tp)}", ""]
     lines += [f"- **{k}**: {v}" for k, v in tp.items()] or ["- (not known)"]
     lines += ["", "## Provenance", ""]
     if source:

@@ -475,7 +475,13 @@ def run_info(args) -> int:
         return 0
     size = args.file.stat().st_size
     print(f"{args.file}  ({size / 1e6:.1f} MB, format v{rec.format_version}, {rec.root.get('writer', '?')})")
-    tp = rec.metadata.get("test_point", {})
+    tp = dict(rec.metadata.get("test_point", {}) or {})
+    if tp.get("speed_rpm") is None and tp.get("mode") != "coast_down":
+        from ..process.offline import measured_speed_rpm
+
+        speed = measured_speed_rpm(rec)
+        if speed is not None:  # the recording does not say: measured (mean crank speed), load unknown
+            tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
     stop = rec.metadata.get("interrupted")

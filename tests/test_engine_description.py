@@ -1,0 +1,244 @@
+"""The engine description (core/engine.py) and the TDC offset in processing, against the
+simulator's truth on a non-default engine with the index off the firing TDC."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.engine import (
+    DEFAULT_ORIGIN,
+    EngineDescription,
+    EngineFileError,
+    EngineGeometry,
+    firing_order_to_tdc_deg,
+    load_engine,
+    resolve_engine,
+)
+from crankpress.process.calibration import EncoderCalibration
+from crankpress.process.metrics import imep_bar
+from crankpress.process.pipeline import PipelineConfig, run
+from crankpress.recording import blocks as B
+
+#: A different engine from the simulator's default (999 cc three-cylinder, 71.9 x 82 mm).
+ENGINE = {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5}
+
+
+# ---- the description ---------------------------------------------------------------------------
+
+def test_default_file_round_trips(tmp_path):
+    path = tmp_path / "engine.toml"
+    path.write_text(EngineDescription().to_toml())
+    assert load_engine(path) == EngineDescription(origin=str(path))
+
+
+def test_edited_file_round_trips_exactly(tmp_path):
+    geo = EngineGeometry(0.0719, 0.082, 0.1375, 10.5, 4, (0.0, 540.0, 180.0, 360.0))
+    desc = EngineDescription(geo, 0.73, (0.0, -0.2, 0.15, 0.4), 0.98, {"teeth": 60, "missing": 2},
+                             {"method": "fixed", "intake_bdc_bar": 0.95},
+                             {"p_cyl1": {"sensor": "Kistler 6125C", "unit_per_volt": 20.0}},
+                             {"speed_rpm": 1200.0, "load_nm": 15.0}, "bed 3", "x")
+    path = tmp_path / "bed3.toml"
+    path.write_text(desc.to_toml())
+    assert load_engine(path) == dataclasses.replace(desc, origin=str(path))
+    # and through recording metadata (what it keeps of it)
+    back = EngineDescription.from_metadata(desc.to_metadata())
+    assert (back.geometry, back.tdc_offset_deg, back.cylinder_tdc_offset_deg, back.crankcase_pressure_bar,
+            back.name) == (geo, 0.73, (0.0, -0.2, 0.15, 0.4), 0.98, "bed 3")
+
+
+def test_firing_order_gives_the_firing_tdcs():
+    # cylinder 1 at 0, the next in the firing order (3) at 180, then 4 at 360, 2 at 540
+    assert firing_order_to_tdc_deg([1, 3, 4, 2]) == (0.0, 540.0, 180.0, 360.0)
+    assert firing_order_to_tdc_deg([1, 2, 3]) == (0.0, 240.0, 480.0)
+    assert firing_order_to_tdc_deg([1, 5, 3, 6, 2, 4]) == (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)
+    d = EngineDescription.from_tables({"engine": {"cylinders": 4, "firing_order": [1, 3, 4, 2]}}, "f.toml")
+    assert d.geometry.firing_tdc_deg == (0.0, 540.0, 180.0, 360.0)
+    d = EngineDescription.from_tables({"engine": {"cylinders": 4, "firing_order": [1, 3, 4, 2],
+                                                  "firing_tdc_deg": [0, 540, 180, 360]}}, "f.toml")
+    assert d.geometry.firing_tdc_deg == (0.0, 540.0, 180.0, 360.0)
+
+
+@pytest.mark.parametrize("tables, names", [
+    ({"engin": {}}, ["engin", "valid: engine, encoder"]),
+    ({"engine": {"bore": 79.0}}, ["[engine]", "bore", "valid:", "bore_mm"]),
+    ({"engine": {"bore_mm": -79.0}}, ["[engine]", "bore_mm", "(0.0, inf)"]),
+    ({"engine": {"bore_mm": "79"}}, ["[engine]", "bore_mm", "a number"]),
+    ({"engine": {"compression_ratio": 1.0}}, ["compression_ratio", "(1.0, inf)"]),
+    ({"engine": {"cylinders": 2.5}}, ["cylinders", "whole number"]),
+    ({"engine": {"conrod_mm": 30.0}}, ["conrod_mm", "half the stroke"]),
+    ({"engine": {"firing_order": [1, 2, 2]}}, ["firing_order", "every cylinder 1..3"]),
+    ({"engine": {"firing_order": [2, 1, 3]}}, ["firing_order", "start with cylinder 1"]),
+    ({"engine": {"firing_order": [1, 3, 2], "firing_tdc_deg": [0, 240, 480]}},
+     ["firing_order", "firing_tdc_deg", "give one of the two"]),
+    ({"engine": {"firing_tdc_deg": [10, 240, 480]}}, ["firing_tdc_deg", "start with 0"]),
+    ({"engine": {"firing_tdc_deg": [0, 240]}}, ["firing_tdc_deg", "list of 3 numbers"]),
+    ({"engine": {"tdc_offset_deg": 400.0}}, ["tdc_offset_deg", "(-360.0, 360.0)"]),
+    ({"engine": {"cylinder_tdc_offset_deg": [0.0, 45.0, 0.0]}}, ["cylinder_tdc_offset_deg[1]", "[-30.0, 30.0]"]),
+    ({"engine": {"cylinder_tdc_offset_deg": [0.0, 0.1]}}, ["cylinder_tdc_offset_deg", "one per cylinder"]),
+    ({"engine": {"crankcase_pressure_bar": 0.0}}, ["crankcase_pressure_bar"]),
+    ({"encoder": {"ppr": 360, "teeth": 60}}, ["[encoder]", "not both"]),
+    ({"encoder": {"pulses": 360}}, ["[encoder]", "pulses", "valid: ppr, teeth, missing"]),
+    ({"encoder": {"teeth": 60, "missing": 59}}, ["[encoder]", "missing"]),
+    ({"pegging": {"method": "magic"}}, ["[pegging]", "magic", "auto, manifold, polytropic, fixed"]),
+    ({"pegging": {"method": "fixed"}}, ["[pegging]", "intake_bdc_bar"]),
+    ({"sensors": {"p_cyl1": {"gain": 2.0}}}, ["[sensors.p_cyl1]", "gain", "unit_per_volt"]),
+    ({"operating_point": {"speed": 1200}}, ["[operating_point]", "speed", "speed_rpm"]),
+    ({"operating_point": {"speed_rpm": -5.0}}, ["[operating_point]", "speed_rpm"]),
+])
+def test_every_invalid_key_is_refused_by_name(tables, names):
+    with pytest.raises(EngineFileError) as exc:
+        EngineDescription.from_tables(tables, "bed3.toml")
+    msg = str(exc.value)
+    assert msg.startswith("bed3.toml")
+    for n in names:
+        assert n in msg, (n, msg)
+
+
+def test_unreadable_files_are_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[engine\nbore_mm = 1")
+    with pytest.raises(EngineFileError, match="bad.toml: not valid TOML"):
+        load_engine(bad)
+    with pytest.raises(EngineFileError, match="missing.toml"):
+        load_engine(tmp_path / "missing.toml")
+
+
+def test_precedence_file_over_metadata_over_defaults():
+    meta = {"engine": EngineDescription(EngineGeometry(**ENGINE), 1.1).to_metadata()}
+    desc, note = resolve_engine({})
+    assert desc.is_default and note == DEFAULT_ORIGIN
+    desc, note = resolve_engine(meta)
+    assert (desc.geometry.bore_m, desc.tdc_offset_deg, note) == (0.0719, 1.1, "the recording's metadata")
+    override = EngineDescription(tdc_offset_deg=0.4, origin="/x/bed3.toml")
+    desc, note = resolve_engine(meta, override)
+    assert desc is override and note == "--engine bed3.toml (overrides the recording's metadata)"
+    assert resolve_engine({}, override)[1] == "--engine bed3.toml"
+    # a derived file processed with the defaults still has no description
+    derived = {"engine": EngineDescription().to_metadata(), "provenance": {"engine": DEFAULT_ORIGIN}}
+    assert resolve_engine(derived)[0].is_default
+    cfg = PipelineConfig.from_metadata(meta)
+    assert (cfg.geometry.bore_m, cfg.tdc_offset_deg) == (0.0719, 1.1)
+
+
+def test_corrected_firing_tdcs_fold_cylinder_1_into_the_frame():
+    d = EngineDescription(tdc_offset_deg=1.0, cylinder_tdc_offset_deg=(0.25, 0.5, -0.25))
+    assert d.index_angle_deg == 0.75
+    assert d.corrected_geometry().firing_tdc_deg == (0.0, 240.25, 479.5)
+    cfg = PipelineConfig.from_engine(d)
+    assert (cfg.index_angle_deg, cfg.firing_tdc_deg) == (0.75, (0.0, 240.25, 479.5))
+
+
+# ---- the TDC offset in processing, against the simulator's truth ----------------------------------
+
+@functools.cache
+def _bed(index_deg: float, firing_tdc_deg=(0.0, 240.0, 480.0), seed: int = 3):
+    """Blocks, metadata and test bed of a short run of the non-default engine, index at ``index_deg``."""
+    cfg = SimConfig().replace(engine={**ENGINE, "firing_tdc_deg": firing_tdc_deg},
+                              crank_train={"j0_kg_m2": 0.09}, encoder={"index_angle_deg": index_deg},
+                              adc={"sample_rate_hz": 50e3})
+    tb = SimTestBed(cfg, speed_rpm=1500.0, load_nm=12.0, cycles=10, seed=seed)
+    return tuple(tb.blocks()), tb.metadata(), tb
+
+
+def _process(blocks, metadata, **engine_changes):
+    """The chain over the blocks with the recording's engine section (as imported: no offset),
+    changed by ``engine_changes``; the true mark angles as the calibration."""
+    te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
+    cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
+    desc = dataclasses.replace(EngineDescription.from_metadata(metadata["engine"]), **engine_changes)
+    return list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+
+
+def _errors(out, truth, n_cyl=3):
+    """Per cylinder: mean angle-of-Pmax error (deg), max |Pmax error| and max |net IMEP error| (relative)."""
+    rows = {c: [] for c in range(1, n_cyl + 1)}
+    for m in out:
+        if isinstance(m, B.CycleMetrics) and (m.cycle, m.cylinder) in truth:
+            t = truth[(m.cycle, m.cylinder)]
+            rows[m.cylinder].append((m.theta_pmax_deg - t.theta_pmax_deg, m.pmax_bar / t.pmax_bar - 1.0,
+                                     m.imep_net_bar / t.imep_net_bar - 1.0))
+    res = {}
+    for c, r in rows.items():
+        r = np.array(r)
+        assert r.shape[0] >= 7, f"cylinder {c}: only {r.shape[0]} cycles compared"
+        res[c] = (float(r[:, 0].mean()), float(np.abs(r[:, 1]).max()), float(np.abs(r[:, 2]).max()))
+    return res
+
+
+def _truth(blocks):
+    return {(b.cycle, b.cylinder): b for b in blocks if isinstance(b, B.TruthCycle)}
+
+
+@pytest.mark.parametrize("phi", [-1.7, 0.3, 2.0, 95.0])
+def test_tdc_offset_puts_every_figure_on_truth(phi):
+    blocks, md, _ = _bed(phi)
+    truth = _truth(blocks)
+    for c, (bias, pmax, imep) in _errors(_process(blocks, md, tdc_offset_deg=phi), truth).items():
+        assert abs(bias) < 0.1, (phi, c, bias)
+        assert pmax < 0.002, (phi, c, pmax)
+        assert imep < 0.005, (phi, c, imep)
+    # without the offset every angle is early by phi (so the comparison above can fail)
+    for c, (bias, _, imep) in _errors(_process(blocks, md), truth).items():
+        assert abs(bias + phi) < 0.1, (phi, c, bias)
+        if abs(phi) > 1.0 and abs(phi) < 10.0:
+            assert imep > 0.02, (phi, c, imep)
+
+
+def test_kinematics_are_in_the_convention_frame():
+    phi = 2.0
+    blocks, md, _ = _bed(phi)
+    tk = [b for b in blocks if isinstance(b, B.TruthKinematics)]
+    th_true = tk[0].theta0_deg + tk[0].step_deg * np.arange(sum(len(b.t_s) for b in tk))
+    t_true = np.concatenate([b.t_s for b in tk])
+    for offset, want_dt in ((phi, 0.0), (0.0, -phi)):
+        kin = [d for d in _process(blocks, md, tdc_offset_deg=offset) if isinstance(d, B.Kinematics)]
+        th = np.concatenate([(k.first_index + np.arange(len(k))) * k.step_deg + k.frame_offset_deg for k in kin])
+        t = np.concatenate([k.t_s for k in kin])
+        omega = np.interp(t, t_true, np.gradient(th_true, t_true))
+        # the angle the truth has at the time the derived block gives for each grid angle
+        d_deg = np.interp(t, t_true, th_true) - th
+        assert abs(float(np.median(d_deg)) - (-want_dt)) < 0.01, (offset, np.median(d_deg))
+        assert float(np.std(d_deg)) < 0.01
+        assert omega.mean() > 0
+
+
+def test_per_cylinder_tdc_correction_off_the_grid():
+    """Cylinder 2 fires 0.37 deg late (not on the 0.1 deg fine grid): with the correction its
+    figures match the truth; without it its angles are 0.37 deg late, the others unchanged."""
+    phi, late = 0.3, 0.37
+    blocks, md, tb = _bed(phi, (0.0, 240.0 + late, 480.0))
+    # the truth of every cycle (the /truth/ blocks hold only firing TDCs on the 1 deg truth grid)
+    truth = {(k, c + 1): B.TruthCycle(k, c + 1, math.nan, *v[:5], *v[5:8], math.nan)
+             for (k, c), v in tb._cycle_truth.items()}
+    nominal = EngineGeometry(**ENGINE)  # the description: firing TDCs 0, 240, 480 + corrections
+    out = _process(blocks, md, geometry=nominal, tdc_offset_deg=phi, cylinder_tdc_offset_deg=(0.0, late, 0.0))
+    for c, (bias, pmax, imep) in _errors(out, truth).items():
+        assert abs(bias) < 0.1 and pmax < 0.002 and imep < 0.005, (c, bias, pmax, imep)
+    fired = {m.cycle: m.firing_tdc_deg for m in out if isinstance(m, B.CycleMetrics) and m.cylinder == 2}
+    assert all(abs((a - 240.0 - late) % 720.0) < 1e-9 for a in fired.values())
+    plain = _errors(_process(blocks, md, geometry=nominal, tdc_offset_deg=phi), truth)
+    assert abs(plain[2][0] - late) < 0.05 and plain[2][2] > 0.01
+    assert abs(plain[1][0]) < 0.1 and abs(plain[3][0]) < 0.1
+
+
+def test_imep_of_an_off_grid_window_matches_numpy():
+    """The cycle window of a firing TDC between grid points: net IMEP equals the trapezoid
+    over the window's own local angles (a NumPy reference on the same samples)."""
+    from crankpress.process.cycles import _grid_offset_deg, _local_grid
+
+    # the grid point nearest 240.37 deg is 240.4: the window's local angles run 0.03 deg late
+    assert _grid_offset_deg(240.37, 0.1) == pytest.approx(0.03, abs=1e-9)
+    assert _grid_offset_deg(240.0, 0.1) == 0.0
+    th = _local_grid(0.1, 7201, _grid_offset_deg(240.37, 0.1))
+    assert th[3600] == pytest.approx(0.03, abs=1e-9) and th[0] == pytest.approx(-359.97, abs=1e-9)
+    geo = EngineGeometry(**ENGINE)
+    p = 1.0 + 40.0 * np.exp(-((th - 12.0) / 25.0) ** 2)
+    ref = float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(geo.cylinder_volume_m3(th))) / geo.swept_volume_m3)
+    assert imep_bar(th, p, geo, -361.0, 361.0) == pytest.approx(ref, rel=1e-12)
