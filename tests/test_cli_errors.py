@@ -79,9 +79,9 @@ def _argv(command: str, kind: str, d, out):
     if command == "view":
         bad = _bad(d, kind, ".mcap", model)
         return ["view", str(bad), "-o", str(d / "v.rrd")], bad
-    if command == "sim-config":
+    if command in ("sim-config", "engine-config"):
         bad = _bad(d, kind, ".toml", model)
-        return ["sim-config", "-o", str(bad)], bad
+        return [command, "-o", str(bad)], bad
     if command in ("demo", "study"):
         bad = _bad(d, "empty" if kind == "directory" else kind, ".toml", model)
         if kind == "directory":

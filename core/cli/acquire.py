@@ -63,13 +63,22 @@ def _add_source_options(parser, classes, title) -> None:
 _TEST_POINT_FLAGS = ("rpm", "load")
 
 
+class _NotedStore(argparse._StoreAction):
+    """A stored option that also notes, in ``args.given``, that it was given on the command line."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        super().__call__(parser, namespace, values, option_string)
+        namespace.given = {*getattr(namespace, "given", ()), self.dest}
+
+
+def _given(args, name: str):
+    """The value of option ``name`` when it was given on the command line (see :class:`_NotedStore`), else None."""
+    return getattr(args, name, None) if name in getattr(args, "given", ()) else None
+
+
 def _option_values(cls, args) -> dict:
     """Keyword arguments of ``cls.from_options`` from the parsed command line."""
-    values = {}
-    for o in cls.options:
-        v = getattr(args, o.keyword, o.default)
-        values[o.keyword] = o.default if v is None and o.keyword in _TEST_POINT_FLAGS else v
-    return values
+    return {o.keyword: getattr(args, o.keyword, o.default) for o in cls.options}
 
 
 def _engine_metadata(args, source, mapped=None) -> dict:
@@ -81,7 +90,7 @@ def _engine_metadata(args, source, mapped=None) -> dict:
     extra = {}
     if desc is not None:
         extra["engine"] = desc.to_metadata()
-    tp = test_point_section(desc, getattr(args, "rpm", None), getattr(args, "load", None))
+    tp = test_point_section(desc, _given(args, "rpm"), _given(args, "load"))
     if tp is not None:
         extra["test_point"] = {**source.metadata().get("test_point", {}), **tp}
     return extra
@@ -129,9 +138,9 @@ def add_record(sub) -> None:
     _add_source_options(p, live.values(), lambda cls: f"--source {cls.name}: {cls.description}")
     g = p.add_argument_group("your engine (hardware sources)")
     add_engine_option(g, "the built-in defaults (not with --source sim: its engine is its --config)")
-    for action in p._actions:  # --rpm / --load: None = not given (a hardware source's test point is then unknown)
-        if action.dest in _TEST_POINT_FLAGS:
-            action.default = None
+    for action in p._actions:  # --rpm / --load given: a hardware source's test point (else unknown)
+        if action.dest in _TEST_POINT_FLAGS and type(action) is argparse._StoreAction:
+            action.__class__ = _NotedStore
     g = p.add_argument_group("live processing")
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
@@ -341,9 +350,9 @@ def add_import(sub) -> None:
     add_write_options(p, "output .mcap", required=True)
     g = p.add_argument_group("your engine and test point")
     add_engine_option(g, "the mapping's [engine] table")
-    g.add_argument("--rpm", type=float, default=None,
+    g.add_argument("--rpm", type=float, default=None, action=_NotedStore,
                    help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
-    g.add_argument("--load", type=float, default=None,
+    g.add_argument("--load", type=float, default=None, action=_NotedStore,
                    help="engine load (brake torque) of the recording, N m (overrides [operating_point] load_nm)")
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
 
