@@ -120,8 +120,9 @@ def run_process(args) -> int:
                  overwrite=args.overwrite, what="a recording")
     from .engine import engine_override, resolve_for
 
+    override = engine_override(args)
     rec = open_recording(args.file)
-    engine, engine_note = resolve_for(rec.metadata, engine_override(args))
+    engine, engine_note = resolve_for(rec.metadata, override)
     try:
         kind = recording_kind(t.topic for t in rec.topics())
     except ValueError as e:
