@@ -242,3 +242,19 @@ def test_imep_of_an_off_grid_window_matches_numpy():
     p = 1.0 + 40.0 * np.exp(-((th - 12.0) / 25.0) ** 2)
     ref = float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(geo.cylinder_volume_m3(th))) / geo.swept_volume_m3)
     assert imep_bar(th, p, geo, -361.0, 361.0) == pytest.approx(ref, rel=1e-12)
+
+
+def test_docs_example_loads_and_every_key_is_documented(tmp_path):
+    import re
+    from pathlib import Path
+
+    from crankpress import engine as E
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "engine.md").read_text()
+    example = re.search(r"## The file\n\n```toml\n(.*?)```", doc, re.S).group(1)
+    (tmp_path / "bed3.toml").write_text(example)
+    d = load_engine(tmp_path / "bed3.toml")
+    assert (d.geometry.bore_m, d.tdc_offset_deg, d.cylinder_tdc_offset_deg) == (0.0719, 0.6, (0.0, 0.1, -0.05))
+    keys = (E._ENGINE_KEYS + E._ENCODER_KEYS + E._PEGGING_KEYS + E._SENSOR_KEYS + E._OPERATING_KEYS)
+    for key in keys:
+        assert f"`{key}`" in doc, key
