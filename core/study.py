@@ -250,7 +250,8 @@ def _physical_on_alpha(cs_train, split, cs_test, index):
     from .model.baselines import PhysicalInverse
 
     theta0 = cycle_theta0_deg(cs_train)
-    phys = PhysicalInverse(input_index=0, theta0_deg=theta0, step_deg=cs_train.step_deg)
+    phys = PhysicalInverse(geometry=cs_train.engine.corrected_geometry(), input_index=0, theta0_deg=theta0,
+                           step_deg=cs_train.step_deg)
     phys.fit(cs_train.alpha_rad_s2[split.train][..., None], cs_train.merged_bar[split.train])
     p = phys.predict(cs_test.alpha_rad_s2[..., None])[index]
     return summarise(cycle_errors(p, cs_test.merged_bar[index], theta0_deg=cycle_theta0_deg(cs_test),

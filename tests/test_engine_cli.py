@@ -170,3 +170,40 @@ def test_no_description_warns_and_engine_file_overrides(bed, tmp_path):
     assert pmd["engine"]["tdc_offset_deg"] == 0.5
     rc, out_json, _ = cli(d, "info", str(tmp_path / "p3.mcap"), "--json", "--quick")
     assert json.loads(out_json)["metadata"]["test_point"]["load_nm"] == 20.0
+
+
+def test_record_from_hardware_stores_engine_and_test_point(tmp_path):
+    """A live CAN tooth stream (python-can's virtual bus) recorded with --engine and --rpm/--load."""
+    import threading
+    import time
+
+    import can
+    from can_helpers import ecu
+
+    from crankpress.cli import main
+
+    (tmp_path / "bed3.toml").write_text(ENGINE_TABLES)
+    frames = ecu(False).frames()
+
+    def send():
+        time.sleep(1.0)
+        tx = can.Bus(interface="virtual", channel="engine-cli", preserve_timestamps=True)
+        try:
+            for m in frames:
+                tx.send(m)
+        finally:
+            tx.shutdown()
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    try:
+        rc = main(["record", "--source", "can", "--interface", "virtual", "--channel", "engine-cli",
+                   "--idle-timeout", "2", "--engine", str(tmp_path / "bed3.toml"), "--rpm", "1500",
+                   "-o", str(tmp_path / "live.mcap"), "-q"])
+    finally:
+        sender.join()
+    assert rc == 0
+    md = open_recording(tmp_path / "live.mcap").metadata
+    assert md["engine"]["bore_m"] == 0.0719 and md["engine"]["tdc_offset_deg"] == PHI_DEG
+    # --rpm wins over [operating_point]; the load comes from the description
+    assert md["test_point"] == {"mode": "test_point", "speed_rpm": 1500.0, "load_nm": 10.0}

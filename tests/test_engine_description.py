@@ -258,3 +258,17 @@ def test_docs_example_loads_and_every_key_is_documented(tmp_path):
     keys = (E._ENGINE_KEYS + E._ENCODER_KEYS + E._PEGGING_KEYS + E._SENSOR_KEYS + E._OPERATING_KEYS)
     for key in keys:
         assert f"`{key}`" in doc, key
+
+
+def test_test_point_text_measures_the_speed_when_unknown():
+    from crankpress.cli.model import test_point_text
+    from crankpress.process.dataset import CycleSet
+
+    n = 720
+    omega = np.full((2, n), 1234.5 * 2.0 * math.pi / 60.0)
+    z = np.zeros((2, n))
+    cs = CycleSet(np.arange(2), z, omega, z, z, np.zeros((2, n, 3)), {})
+    assert test_point_text(cs) == "1234 rpm measured, ? Nm" or test_point_text(cs) == "1235 rpm measured, ? Nm"
+    cs = CycleSet(np.arange(2), z, omega, z, z, np.zeros((2, n, 3)), {},
+                  metadata={"test_point": {"speed_rpm": 1200.0, "load_nm": 15.0}})
+    assert test_point_text(cs) == "1200 rpm, 15 Nm"
