@@ -84,11 +84,12 @@ class PipelineConfig:
         Crank-angle grid step of the encoder path, deg.
     geometry : EngineGeometry
         The engine (volumes for IMEP, heat release; nominal firing TDCs).
-    tdc_offset_deg : float
+    tdc_offset_deg : float or None
         The 1 ppr index edge (encoder path) or the reference tooth (wheel) lies this many
         crank deg after the firing TDC of cylinder 1
         (:data:`crankpress.conventions.TDC_OFFSET_CONVENTION`); the encoder path adds it to
-        every mark angle, so that every derived angle is in the convention frame.
+        every mark angle, so that every derived angle is in the convention frame. None =
+        not known (the encoder path takes 0).
     cylinder_tdc_offset_deg : tuple of float, optional
         Per-cylinder correction of the firing TDC: cylinder ``c`` fires at
         ``geometry.firing_tdc_deg[c] + cylinder_tdc_offset_deg[c]`` (None: no correction).
@@ -103,7 +104,7 @@ class PipelineConfig:
     cycles: CyclesConfig | None = None
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
-    tdc_offset_deg: float = 0.0
+    tdc_offset_deg: float | None = 0.0
     cylinder_tdc_offset_deg: tuple | None = None
 
     @classmethod
@@ -133,7 +134,7 @@ class PipelineConfig:
         """Convention-frame angle of the index edge: ``tdc_offset_deg`` less the correction of
         cylinder 1, deg (what the encoder path adds to every mark angle)."""
         corr = self.cylinder_tdc_offset_deg
-        return float(self.tdc_offset_deg - (corr[0] if corr is not None else 0.0))
+        return float((self.tdc_offset_deg or 0.0) - (corr[0] if corr is not None else 0.0))
 
     @property
     def firing_tdc_deg(self) -> tuple:
