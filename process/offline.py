@@ -114,7 +114,8 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         raise ValueError(f"{src}: {e}") from None
     raw = _raw_topics(src, topics, kind)
     desc, note = resolve_engine(rec.metadata, engine)
-    config = PipelineConfig.from_engine(desc, kind=kind, calibration=calibration, step_deg=step_deg)
+    config = PipelineConfig.from_metadata(rec.metadata, engine=desc, kind=kind, calibration=calibration,
+                                          step_deg=step_deg)
     source_metadata = {**rec.metadata, "engine": desc.to_metadata()}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9

@@ -167,7 +167,7 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     meta = {**source.metadata(), **(extra or {})}
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
     desc, note = resolve_for(meta)
-    config = PipelineConfig.from_engine(desc, calibration=cal)
+    config = PipelineConfig.from_metadata(meta, engine=desc, calibration=cal)
     from ..recording.output import incomplete_path
 
     path = out.with_name(out.stem + "_processed.mcap")
