@@ -191,12 +191,15 @@ class PhysicalInverse:
         return state, self._pressure_bar(alpha, s[idx], np.abs(s).max())
 
     def to_dict(self) -> dict:
-        """Settings, fitted constants and the geometry (``None``: the default engine)."""
+        """Settings, fitted constants and the geometry (left out for the default engine, as
+        older files have it)."""
         doc = {k: v for k, v in asdict(self).items() if k != "geometry"}
         doc["eps_fractions"] = [float(v) for v in doc["eps_fractions"]]
         out = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in doc.items()}
         g = self.geometry
-        out["geometry"] = None if g is None else {
+        if g is None:
+            return out
+        out["geometry"] = {
             "bore_m": g.bore_m, "stroke_m": g.stroke_m, "conrod_m": g.conrod_m,
             "compression_ratio": g.compression_ratio, "n_cylinders": g.n_cylinders,
             "firing_tdc_deg": [float(t) for t in g.firing_tdc_deg]}

@@ -272,3 +272,25 @@ def test_test_point_text_measures_the_speed_when_unknown():
     cs = CycleSet(np.arange(2), z, omega, z, z, np.zeros((2, n, 3)), {},
                   metadata={"test_point": {"speed_rpm": 1200.0, "load_nm": 15.0}})
     assert test_point_text(cs) == "1200 rpm, 15 Nm"
+
+
+def test_physical_inverse_keeps_its_engine():
+    from crankpress.model.baselines import PhysicalInverse
+
+    geo = EngineDescription(EngineGeometry(**ENGINE), cylinder_tdc_offset_deg=(0.0, 0.4, 0.0)).corrected_geometry()
+    rng = np.random.default_rng(5)
+    alpha, p = rng.standard_normal((6, 720, 1)) * 300.0, 1.0 + rng.random((6, 720)) * 30.0
+    inv = PhysicalInverse(geometry=geo).fit(alpha, p)
+    back = PhysicalInverse.from_dict(json_round_trip(inv.to_dict()))
+    assert back.geometry == geo and back.geometry.firing_tdc_deg == (0.0, 240.4, 480.0)
+    np.testing.assert_array_equal(back.predict(alpha), inv.predict(alpha))
+    # the lever arm is the 999 cc engine's, not the default's
+    s_own, _ = inv._lever_m3(720)
+    s_default, _ = PhysicalInverse()._lever_m3(720)
+    assert abs(np.abs(s_own).max() / np.abs(s_default).max() - (0.0719**2 * 0.041) / (0.079**2 * 0.03825)) < 0.01
+
+
+def json_round_trip(doc):
+    import json
+
+    return json.loads(json.dumps(doc))
