@@ -169,7 +169,8 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     kin = kinematics_init(marks, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     pressure = cycles = None
     if cfg.with_pressure:
-        pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg)
+        pcfg = cfg.pressure or PressureConfig(grid_step_deg=cfg.step_deg, cylinder_channels=tuple(
+            f"p_cyl{c + 1}" for c in range(cfg.geometry.n_cylinders)))
         cyc_cfg = cfg.cycles or CyclesConfig(firing_tdc_deg=cfg.firing_tdc_deg)
         pressure = pressure_init(marks, pcfg, timebase_hz)
         cycles = cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)

@@ -294,3 +294,25 @@ def json_round_trip(doc):
     import json
 
     return json.loads(json.dumps(doc))
+
+
+def test_four_cylinders_firing_1_3_4_2():
+    """A 4-cylinder engine described by its firing order (TDCs 0, 540, 180, 360: not ascending)."""
+    phi = 0.8
+    cfg = SimConfig().replace(engine={**ENGINE, "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)},
+                              encoder={"index_angle_deg": phi},
+                              adc={"sample_rate_hz": 50e3, "channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4",
+                                                                         "p_man")})
+    tb = SimTestBed(cfg, speed_rpm=1500.0, load_nm=12.0, cycles=10, seed=4)
+    blocks = list(tb.blocks())
+    desc = EngineDescription.from_tables({"engine": {"bore_mm": 71.9, "stroke_mm": 82.0, "conrod_mm": 137.5,
+                                                     "compression_ratio": 10.5, "cylinders": 4,
+                                                     "firing_order": [1, 3, 4, 2], "tdc_offset_deg": phi}},
+                                         "4cyl.toml")
+    assert desc.geometry == EngineGeometry(**{**ENGINE, "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0,
+                                                                                              360.0)})
+    te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
+    cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
+    out = list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+    for c, (bias, pmax, imep) in _errors(out, _truth(blocks), n_cyl=4).items():
+        assert abs(bias) < 0.1 and pmax < 0.002 and imep < 0.005, (c, bias, pmax, imep)
