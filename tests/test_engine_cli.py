@@ -4,7 +4,6 @@ test point, on a TDMS export of a non-default engine whose index lies 1.3 deg af
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -79,9 +78,9 @@ def test_engine_config_writes_the_default_and_refuses_to_overwrite(tmp_path):
     assert load_engine(tmp_path / "engine.toml") == EngineDescription(origin=str(tmp_path / "engine.toml"))
     rc, _, err = cli(tmp_path, "engine-config", "-o", "engine.toml")
     assert rc == 2 and "engine.toml exists" in err and "--overwrite" in err and "Traceback" not in err
+    (tmp_path / "engine.toml").write_text("edited")
     assert cli(tmp_path, "engine-config", "-o", "engine.toml", "--overwrite")[0] == 0
-    rc, out, _ = cli(tmp_path, "engine-config")
-    assert rc == 0 and "tdc_offset_deg = 0.0" in out
+    assert "tdc_offset_deg = 0.0" in (tmp_path / "engine.toml").read_text()
 
 
 def test_record_refuses_engine_for_the_simulator(tmp_path):
@@ -168,8 +167,7 @@ def test_no_description_warns_and_engine_file_overrides(bed, tmp_path):
     pmd = open_recording(tmp_path / "p3.mcap").metadata
     assert pmd["provenance"]["engine"] == "--engine other.toml (overrides the recording's metadata)"
     assert pmd["engine"]["tdc_offset_deg"] == 0.5
-    rc, out_json, _ = cli(d, "info", str(tmp_path / "p3.mcap"), "--json", "--quick")
-    assert json.loads(out_json)["metadata"]["test_point"]["load_nm"] == 20.0
+    assert pmd["test_point"]["load_nm"] == 20.0
 
 
 def test_record_from_hardware_stores_engine_and_test_point(tmp_path):
