@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import signal
 import sys
 import threading
@@ -368,10 +369,10 @@ def run_import(args) -> int:
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if _refuses_existing(args.output, args.overwrite, inputs):
         return 2
-    for flag, value in (("--rpm", args.rpm), ("--load", args.load)):
-        if value is not None and not (value == value and abs(value) != float("inf")) or (
-                flag == "--rpm" and value is not None and value <= 0):
-            raise ValueError(f"{flag} {value}: must be a finite number{' > 0' if flag == '--rpm' else ''}")
+    if args.rpm is not None and not (math.isfinite(args.rpm) and args.rpm > 0):
+        raise ValueError(f"--rpm {args.rpm}: the engine speed must be a number > 0 rpm, e.g. --rpm 1200")
+    if args.load is not None and not math.isfinite(args.load):
+        raise ValueError(f"--load {args.load}: the load must be a finite number of N m, e.g. --load 15")
     source = _import_source(args)
     mapping = getattr(source, "map", None)
     extra = _engine_metadata(args, source, getattr(mapping, "engine", None))
