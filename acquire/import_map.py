@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine import EngineDescription, EngineFileError
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from .sampled_edges import (
     counter_block,
@@ -65,6 +66,8 @@ else:  # pragma: no cover
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
            "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS"]
 
+#: Tables of an engine description a mapping may hold (docs/engine.md).
+ENGINE_SECTIONS = ("engine", "operating_point")
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
@@ -93,6 +96,8 @@ class ImportMap:
     csv: dict = field(default_factory=dict)
     text: str = ""
     counter_trigger_ticks: int | None = None  # [counters] trigger_ticks
+    #: The ``[engine]`` (+ ``[operating_point]``) tables as an engine description, None if absent.
+    engine: EngineDescription | None = None
 
     def entries(self):
         """``(where-in-mapping, table)`` of every mapped source channel."""
@@ -149,12 +154,18 @@ def load_map(path) -> ImportMap:
         if section in data and not isinstance(data[section], dict):
             raise SourceError(f"mapping {path}: {section} = {data[section]!r} is a {type(data[section]).__name__}; "
                               f"[{section}] must be a table (docs/importing.md)")
-    unknown = sorted(set(data) - {"counters", "analog", "sampled", "edges", "csv"})
+    unknown = sorted(set(data) - {"counters", "analog", "sampled", "edges", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
-                          "known: counters, analog, sampled, edges, csv")
+                          f"known: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
     m = ImportMap(text=text, csv=data.get("csv", {}))
     _check_keys("csv", m.csv, CSV_KEYS)
+    if any(k in data for k in ENGINE_SECTIONS):
+        try:
+            m.engine = EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
+                                                     f"mapping {path}")
+        except EngineFileError as exc:
+            raise SourceError(str(exc)) from None
     for role, t in data.get("counters", {}).items():
         if role == "trigger_ticks":
             if not isinstance(t, int) or isinstance(t, bool) or t < 0:

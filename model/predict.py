@@ -38,8 +38,11 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
                 nan, nan, nan, nan, nan, nan, t0, method)
 
 
-def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False) -> int:
+def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None) -> int:
     """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
+
+    ``engine`` = ``(EngineDescription, provenance note)`` overrides the recording's engine
+    (e.g. an ``--engine`` file); the output stores the engine used and the note.
 
     ``out_path`` is written atomically and must be neither input (:mod:`crankpress.recording.output`).
     """
@@ -50,6 +53,8 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
 
     bundle = load_bundle(model_path)
     cs = load_cycles(processed_path)
+    if engine is not None:
+        cs = cs.with_engine(*engine)
     meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
                           "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),

@@ -102,7 +102,7 @@ class Bundle:
 
 
 def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
-                       baselines: bool = True, scaling: Scaling | None = None) -> dict:
+                       baselines: bool = True, scaling: Scaling | None = None, geometry=None) -> dict:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
@@ -114,8 +114,8 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
         est["teacher forced"] = TeacherForced(narx, ragd, scaling)
         alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
         if alpha:
-            est["physical inverse"] = PhysicalInverse(input_index=alpha[0], theta0_deg=theta0_deg,
-                                                      step_deg=step_deg)
+            est["physical inverse"] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
+                                                      theta0_deg=theta0_deg, step_deg=step_deg)
     est["average cycle"] = AverageCycle()
     return est
 
@@ -140,7 +140,7 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
         estimators = default_estimators(
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
             ragd=ragd or RagdConfig(theta0_deg=theta0), theta0_deg=theta0, step_deg=cs.step_deg,
-            baselines=baselines, scaling=scaling)
+            baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry())
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
     curves = {}
     for name, est in estimators.items():

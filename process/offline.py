@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..engine import resolve_engine
 from ..recording import blocks as B
 from ..recording.output import check_output
 from ..recording.reader import open_recording
@@ -97,8 +98,8 @@ def _first_analog_channels(rec):
 
 
 def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
-                      progress: bool = True, listeners=(), pegging_method: str = "auto",
-                      **pipeline_options) -> ProcessSummary:
+                      progress: bool = True, listeners=(), pegging_method: str = "auto", engine=None,
+                      engine_note: str | None = None, **pipeline_options) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -129,6 +130,10 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         derived file's provenance.
     **pipeline_options
         Further :class:`PipelineConfig` fields (``polytropic_n``, ``intake_bdc_bar``).
+    engine : EngineDescription, optional
+        Overrides the recording's engine metadata (an ``--engine`` file); the derived file
+        stores the engine used and, in its provenance, where it came from (``engine_note``,
+        default :func:`crankpress.engine.resolve_engine`'s).
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
@@ -139,18 +144,27 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     except ValueError as e:
         raise ValueError(f"{src}: {e}") from None
     raw = _raw_topics(src, topics, kind)
+    desc, note = resolve_engine(rec.metadata, engine)
+    peg = desc.pegging or {}  # the description's [pegging] table, unless the caller chose
+    if pegging_method == "auto" and peg.get("method"):
+        pegging_method = peg["method"]
+    for key in ("intake_bdc_bar", "polytropic_n"):
+        if key in peg:
+            pipeline_options.setdefault(key, peg[key])
     channels = _first_analog_channels(rec)
     try:
-        config = PipelineConfig.from_metadata(rec.metadata, kind=kind, calibration=calibration, step_deg=step_deg,
-                                              pegging_method=pegging_method, channels=channels, **pipeline_options)
+        config = PipelineConfig.from_metadata(rec.metadata, engine=desc, kind=kind, calibration=calibration,
+                                              step_deg=step_deg, pegging_method=pegging_method, channels=channels,
+                                              **pipeline_options)
     except PressureChannelError as e:
         raise PressureChannelError(f"{src}: {e}") from None
-    if kind == "teeth":
-        config = tooth_config(config, rec.metadata, topics)
+    source_metadata = {**rec.metadata, "engine": desc.to_metadata()}
+    if kind == "teeth":  # the reference tooth's angle is known when a description says it
+        config = tooth_config(config, rec.metadata if engine is None else source_metadata, topics)
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
-    if kind == "encoder" and channels is not None:
+    if channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
     bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
@@ -160,7 +174,8 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     blocks = _with_progress(coalesce((b for _, _, b in rec.iter_messages(raw)), COALESCE_S), bar)
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
-                      source_metadata=rec.metadata, overwrite=overwrite)
+                      source_metadata=source_metadata, overwrite=overwrite,
+                      provenance={"engine": engine_note or note})
     finally:
         bar.close()
     summary.wall_s = time.perf_counter() - start
@@ -182,6 +197,30 @@ def describe_pressure(pressure: dict) -> str:
         how = method
     cyl = ", ".join(map(str, pressure["indicated_cylinders"]))
     return f"cylinders indicated: {cyl} of {pressure['n_cylinders']}; pegging: {how}"
+
+
+def measured_speed_rpm(rec) -> float | None:
+    """Mean crank speed of a recording, rpm, measured from its data: the 1 ppr edges of a raw
+    encoder recording (revolutions over their time span) or the derived kinematics of a
+    processed one; None when it has neither."""
+    from .edges import EdgeState, edges_step
+
+    topics = {t.topic for t in rec.topics()}
+    if "/raw/encoder/rev" in topics:
+        state, first, last, n = EdgeState(), None, None, 0
+        for _, _, block in rec.iter_messages(["/raw/encoder/rev"]):
+            state, edges = edges_step(state, block)
+            if len(edges.ticks):
+                t = edges.seconds()
+                first = t[0] if first is None else first
+                last, n = t[-1], n + len(t)
+        if n >= 2 and last > first:
+            return 60.0 * (n - 1) / (last - first)
+    if "/derived/kinematics" in topics:
+        omega = [b.omega_rad_s for _, _, b in rec.iter_messages(["/derived/kinematics"])]
+        if omega:
+            return float(np.mean(np.concatenate(omega))) * 60.0 / (2.0 * np.pi)
+    return None
 
 
 def format_summary(s: ProcessSummary) -> str:

@@ -34,13 +34,14 @@ recording's provenance says which (:func:`~crankpress.process.derived.frame_of`)
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..engine import EngineGeometry
+from ..engine import EngineDescription, EngineGeometry, resolve_engine
 from ..recording import blocks as B
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
@@ -118,6 +119,8 @@ class PipelineConfig:
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
         Crank-angle grid step of the pressure grid (and of the encoder path's kinematics), deg.
+    geometry : EngineGeometry
+        The engine (volumes for IMEP, heat release; nominal firing TDCs).
     with_pressure : bool
         Process the analogue blocks (cylinder pressure). On the tooth path the kinematics
         then waits for the firing TDC; without it the kinematics stays in the frame of
@@ -125,7 +128,14 @@ class PipelineConfig:
     tdc_offset_deg : float or None
         The reference (the 1 ppr index, or the wheel's first tooth after the gap) lies this
         many crank deg after the firing TDC of cylinder 1 (the engine description's
-        ``tdc_offset_deg``). None = not known: the tooth path stays in the wheel frame.
+        ``tdc_offset_deg``, :data:`crankpress.conventions.TDC_OFFSET_CONVENTION`); the encoder
+        path adds it to every mark angle, so that every derived angle is in the convention
+        frame. None = not known: the tooth path stays in the wheel frame (the encoder path
+        takes 0).
+    cylinder_tdc_offset_deg : tuple of float, optional
+        Per-cylinder correction of the firing TDC: cylinder ``c`` fires at
+        ``geometry.firing_tdc_deg[c] + cylinder_tdc_offset_deg[c]`` (None: no correction).
+        The correction of cylinder 1 moves the frame itself (0 deg stays its firing TDC).
     skip_tooth_beside_gap : bool
         Tooth path: leave the last tooth before the gap out of the angle map (kinematics
         and pressure). On sampled pickups it is often attenuated or moves from revolution
@@ -158,6 +168,7 @@ class PipelineConfig:
     metrics: MetricsConfig | None = None
     with_pressure: bool = True
     tdc_offset_deg: float | None = 0.0
+    cylinder_tdc_offset_deg: tuple | None = None
     skip_tooth_beside_gap: bool = False
     counters: CounterOrigin = field(default_factory=CounterOrigin)
     pegging_method: str = "auto"
@@ -167,20 +178,27 @@ class PipelineConfig:
     manifold: bool = True
 
     @classmethod
-    def from_metadata(cls, metadata: dict, *, channels=None, **kwargs) -> PipelineConfig:
-        """Config with the engine geometry of a recording's ``engine`` metadata section and
-        its pressure channels (``channels``, else those of ``sensors.adc``, see
+    def from_metadata(cls, metadata: dict, engine: EngineDescription | None = None, *, channels=None,
+                      **kwargs) -> PipelineConfig:
+        """Config for a recording: the engine ``engine`` (e.g. an ``--engine`` file) if given,
+        else the ``engine`` metadata section, else the built-in defaults
+        (:func:`crankpress.engine.resolve_engine`: geometry and TDC offsets), its counters'
+        origin, and its pressure channels (``channels``, else those of ``sensors.adc``, see
         :meth:`with_channels`)."""
-        eng = metadata.get("engine", {})
-        names = ("bore_m", "stroke_m", "conrod_m", "compression_ratio", "n_cylinders")
-        geo = EngineGeometry(**{k: eng[k] for k in names if k in eng},
-                             **({"firing_tdc_deg": tuple(eng["firing_tdc_deg"])} if "firing_tdc_deg" in eng else {}))
+        desc, _ = resolve_engine(metadata, engine)
         kwargs.setdefault("counters", counter_origin_from_metadata(metadata))
-        cfg = cls(geometry=geo, **kwargs)
+        cfg = cls.from_engine(desc, **kwargs)
         channels = channels if channels is not None else analog_channel_names(metadata)
         if channels and cfg.with_pressure:
             cfg = cfg.with_channels(channels)
         return cfg
+
+    @classmethod
+    def from_engine(cls, engine: EngineDescription, **kwargs) -> PipelineConfig:
+        """Config with an engine description's geometry and TDC offsets."""
+        kwargs.setdefault("tdc_offset_deg", engine.tdc_offset_deg)
+        kwargs.setdefault("cylinder_tdc_offset_deg", engine.cylinder_tdc_offset_deg)
+        return cls(geometry=engine.geometry, **kwargs)
 
     def with_channels(self, channels) -> PipelineConfig:
         """This config with the pressure and cycle settings for the recorded analogue
@@ -229,7 +247,7 @@ class PipelineConfig:
         indicated cylinders and the pegging options."""
         if self.cycles is not None:
             return self.cycles
-        return CyclesConfig(firing_tdc_deg=tuple(self.geometry.firing_tdc_deg), pegging_method=self.pegging_method,
+        return CyclesConfig(firing_tdc_deg=self.firing_tdc_deg, pegging_method=self.pegging_method,
                             polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
                             geometry=self.geometry, cylinders=self.cylinders)
 
@@ -240,6 +258,26 @@ class PipelineConfig:
         if self.pegging_method not in PEGGING_METHODS:
             raise ValueError(f"pegging method must be one of {', '.join(PEGGING_METHODS)}, "
                              f"got {self.pegging_method!r}")
+        corr = self.cylinder_tdc_offset_deg
+        if corr is not None and len(corr) != self.geometry.n_cylinders:
+            raise ValueError(f"cylinder_tdc_offset_deg has {len(corr)} entries, the engine has "
+                             f"{self.geometry.n_cylinders} cylinders")
+
+    @property
+    def index_angle_deg(self) -> float:
+        """Convention-frame angle of the index edge: ``tdc_offset_deg`` less the correction of
+        cylinder 1, deg (what the encoder path adds to every mark angle)."""
+        corr = self.cylinder_tdc_offset_deg
+        return float((self.tdc_offset_deg or 0.0) - (corr[0] if corr is not None else 0.0))
+
+    @property
+    def firing_tdc_deg(self) -> tuple:
+        """Corrected firing TDC of every cylinder in the convention frame, deg."""
+        tdc = self.geometry.firing_tdc_deg
+        corr = self.cylinder_tdc_offset_deg
+        if corr is None:
+            return tuple(float(t) for t in tdc)
+        return tuple(float(t + c - corr[0]) for t, c in zip(tdc, corr))
 
 
 @dataclass(frozen=True)
@@ -271,10 +309,21 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
         return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles)
     ppr = cfg.calibration.ppr if cfg.calibration is not None else 360
-    kin = kinematics_init(cfg.calibration, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
+    marks = _marks_in_frame(cfg.calibration, ppr, cfg.index_angle_deg)
+    kin = kinematics_init(marks, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     if cfg.with_pressure:
-        pressure, cycles = _pressure_stages(cfg, cfg.calibration, timebase_hz)
+        pressure, cycles = _pressure_stages(cfg, marks, timebase_hz)
     return PipelineState(cfg, edges_init(cfg.counters), RevolutionState(ppr=ppr), kin, pressure, cycles)
+
+
+def _marks_in_frame(calibration: EncoderCalibration | None, ppr: int, index_deg: float) -> EncoderCalibration:
+    """The mark table with the index edge at ``index_deg`` (the one place the TDC offset enters
+    the encoder path: every node ``360 r + mark_deg[k]`` then lies in the convention frame,
+    up to the 0/360 deg firing-TDC decision)."""
+    cal = calibration if calibration is not None else EncoderCalibration.nominal(ppr)
+    if index_deg == 0.0:
+        return cal
+    return dataclasses.replace(cal, mark_deg=cal.mark_deg + index_deg)
 
 
 def _phase(state: PipelineState) -> float | None:
@@ -369,7 +418,8 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock, out: list):
     teeth_state, kin, origin = state.teeth, state.kin, state.tooth_origin
     if teeth_state is None:
         teeth_state = teeth_init(block.teeth, block.missing)
-        table = tooth_mark_table(cfg.calibration, block.teeth, block.missing, cfg.tdc_offset_deg)
+        table = tooth_mark_table(cfg.calibration, block.teeth, block.missing,
+                                 None if cfg.tdc_offset_deg is None else cfg.index_angle_deg)
         if cfg.skip_tooth_beside_gap:  # no node for it: Revolutions.runs drops marks without an angle
             table = EncoderCalibration(mark_deg=np.where(np.arange(table.ppr) == table.ppr - 1, np.nan,
                                                          table.mark_deg), source=table.source)

@@ -88,9 +88,9 @@ def foreign_tdms(tmp_path_factory):
     tdms = d / "foreign.tdms"
     with nptdms.TdmsWriter(str(tdms)) as w:
         w.write_segment(objs)
-    trigger_ticks = (START_TICKS + int(np.floor(T0_S * fs) / fs * TB_HZ)) % 2**32
+    trigger_ticks = (START_TICKS + n0 * int(round(TB_HZ / fs))) % 2**32  # counter value at ADC sample n0
     chans = adc[0].channels
-    mapping = "[counters]\ntrigger_ticks = %d\n\n" % trigger_ticks
+    mapping = f"[counters]\ntrigger_ticks = {trigger_ticks}\n\n"
     mapping += '[counters.rev]\ngroup = "Counters"\nchannel = "index"\n\n'
     mapping += '[counters.deg]\ngroup = "Counters"\nchannel = "marks"\n\n'
     for ch in chans:
@@ -219,9 +219,9 @@ def test_four_cylinder_bench_csv_cylinder_1_only(tmp_path):
     mapping = ('[csv]\ntime_column = "Time [s]"\n\n'
                '[sampled.rev]\nkind = "encoder"\ncolumn = "TDC [V]"\nlow = 1.0\nhigh = 4.0\n\n'
                '[sampled.deg]\nkind = "encoder"\ncolumn = "Encoder A [V]"\nlow = 1.0\nhigh = 4.0\n\n'
-               f'[analog.channels.p_cyl1]\ncolumn = "Pressure [V]"\nunit = "bar"\nunit_per_volt = {ch.unit_per_volt}\n\n'
-               + _engine_table(80.5, 88.2, 143.6, 10.3, 4, index_deg, firing_order=[1, 3, 4, 2])
-               + "\n[encoder]\nppr = 360\n")
+               f'[analog.channels.p_cyl1]\ncolumn = "Pressure [V]"\nunit = "bar"\n'
+               f"unit_per_volt = {ch.unit_per_volt}\n\n"
+               + _engine_table(80.5, 88.2, 143.6, 10.3, 4, index_deg, firing_order=[1, 3, 4, 2]))
     (tmp_path / "bench.toml").write_text(mapping)
     out, proc = tmp_path / "bench.mcap", tmp_path / "bench_p.mcap"
     assert main(["import", str(csv), "--map", str(tmp_path / "bench.toml"), "-o", str(out), "-q"]) == 0

@@ -106,6 +106,9 @@ def add_process(sub) -> None:
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
+    from .engine import add_engine_option
+
+    add_engine_option(p)
     add_write_options(p)
     from .viewer import add_viewer_argument
 
@@ -121,9 +124,13 @@ def run_process(args) -> int:
     if not (math.isfinite(args.step) and args.step > 0):
         raise ValueError(f"--step must be > 0 deg (got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
-    check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration), overwrite=args.overwrite,
-                 what="a recording")
+    check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
+                 overwrite=args.overwrite, what="a recording")
+    from .engine import engine_override, resolve_for
+
+    override = engine_override(args)
     rec = open_recording(args.file)
+    engine, engine_note = resolve_for(rec.metadata, override)
     try:
         kind = recording_kind(t.topic for t in rec.topics())
     except ValueError as e:
@@ -134,7 +141,7 @@ def run_process(args) -> int:
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-        if rec.metadata.get("engine", {}).get("tdc_offset_deg") is None:
+        if override is None and rec.metadata.get("engine", {}).get("tdc_offset_deg") is None:
             print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
                   "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
@@ -150,7 +157,8 @@ def run_process(args) -> int:
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet, pegging_method=args.pegging,
+                                progress=not args.quiet, pegging_method=args.pegging, engine=engine,
+                                engine_note=engine_note,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()
