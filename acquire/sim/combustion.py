@@ -30,6 +30,7 @@ __all__ = [
     "local_angle_table_deg",
     "draw_cycle_parameters",
     "pressure_traces_bar",
+    "motored_trace_bar",
     "cycle_metrics",
     "solve_operating_point",
     "friction_torque_nm",
@@ -121,9 +122,12 @@ def pressure_traces_bar(geom: EngineGeometry, comb, gx, theta_deg, p_man_bar,
     pv_ivc = p_man_bar * 1e5 * vol[0] ** n
     closed = (pv_ivc + (n - 1.0) * heat_j[:, None] * cum) / (vol ** n)[None, :] * 1e-5
     out[:, i_ivc:i_evo + 1] = closed
-    p_evo = closed[:, -1:]
+    _open_phases(gx, theta_deg, i_ivc, i_evo, p_man_bar, p_exh, closed[:, -1:], out)
+    return out
 
-    # blowdown, exhaust stroke, overlap blend, intake stroke
+
+def _open_phases(gx, theta_deg, i_ivc, i_evo, p_man_bar, p_exh, p_evo, out) -> None:
+    """Blowdown, exhaust stroke, overlap blend and intake stroke into ``out`` (rows = cycles)."""
     after = theta_deg[i_evo + 1:]
     s = np.clip((after - gx.evo_deg) / gx.blowdown_deg, 0.0, 1.0)
     w_bd = 0.5 * (1.0 + np.cos(np.pi * s))
@@ -136,6 +140,29 @@ def pressure_traces_bar(geom: EngineGeometry, comb, gx, theta_deg, p_man_bar,
     s_in = np.clip((before + 360.0 + half) / gx.overlap_blend_deg, 0.0, 1.0)
     w_in = 0.5 * (1.0 - np.cos(np.pi * s_in))
     out[:, :i_ivc] = (p_exh + (p_man_bar - p_exh) * w_in)[None, :]
+
+
+def motored_trace_bar(geom: EngineGeometry, gx, mot, theta_deg, speed_rpm: float,
+                      crankcase_pressure_bar: float) -> np.ndarray:
+    """Absolute pressure of one motored cycle (no combustion) on the local angle table, bar.
+
+    The closed phase IVC..EVO is the first law with Woschni wall heat transfer and blow-by
+    (:func:`crankpress.acquire.sim.motored.motored_closed_pressure_bar`), at the manifold
+    pressure ``mot.manifold_bar``; the open phases are those of :func:`pressure_traces_bar`.
+
+    Returns
+    -------
+    ndarray (1, n_theta)
+    """
+    from .motored import motored_closed_pressure_bar
+
+    out = np.empty((1, theta_deg.shape[0]), dtype=np.float64)
+    i_ivc = int(np.searchsorted(theta_deg, gx.ivc_deg - 1e-9))
+    i_evo = int(np.searchsorted(theta_deg, gx.evo_deg - 1e-9))
+    closed = motored_closed_pressure_bar(geom, mot, gx.gas_constant_j_per_kg_k, theta_deg[i_ivc:i_evo + 1],
+                                         speed_rpm, mot.manifold_bar, crankcase_pressure_bar)
+    out[0, i_ivc:i_evo + 1] = closed
+    _open_phases(gx, theta_deg, i_ivc, i_evo, mot.manifold_bar, gx.exhaust_pressure_bar, closed[None, -1:], out)
     return out
 
 

@@ -65,6 +65,9 @@ class CombustionConfig:
     air_fuel_ratio: float = 14.7
     #: Step of the fine local-angle pressure table, deg.
     table_step_deg: float = 0.1
+    #: Fuel cut: no combustion, the dynamometer drives the engine at the set speed
+    #: (losses of the closed phase from [motored]; the brake torque comes out negative).
+    motored: bool = False
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,26 @@ class GasExchangeConfig:
     gas_constant_j_per_kg_k: float = 287.0
     manifold_min_bar: float = 0.2
     manifold_max_bar: float = 1.0
+
+
+@dataclass(frozen=True)
+class MotoredConfig:
+    """Closed-phase losses of a motored (fuel-cut) cycle: wall heat transfer and blow-by."""
+
+    #: Manifold pressure while motored (throttle wide open), bar.
+    manifold_bar: float = 1.0
+    #: Charge temperature at IVC (manifold air heated by the ports), K.
+    ivc_temperature_k: float = 325.0
+    #: Mean temperature of head, piston crown and liner, K.
+    wall_temperature_k: float = 420.0
+    #: Woschni's C1 for compression and expansion (gas velocity = C1 x mean piston speed).
+    woschni_c1: float = 2.28
+    #: Factor on Woschni's heat transfer coefficient (motored small engines lose more heat
+    #: than his correlation says; Hohenberg's gives about 1.5x).
+    heat_transfer_scale: float = 1.5
+    #: Effective leak area past the rings, per cylinder, mm^2 (0 = no blow-by).
+    blowby_area_mm2: float = 0.5
+    blowby_discharge_coefficient: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -208,6 +231,7 @@ class SimConfig:
     engine: EngineConfig = field(default_factory=EngineConfig)
     combustion: CombustionConfig = field(default_factory=CombustionConfig)
     gas_exchange: GasExchangeConfig = field(default_factory=GasExchangeConfig)
+    motored: MotoredConfig = field(default_factory=MotoredConfig)
     crank_train: CrankTrainConfig = field(default_factory=CrankTrainConfig)
     coupling: CouplingConfig = field(default_factory=CouplingConfig)
     dyno: DynoConfig = field(default_factory=DynoConfig)
@@ -234,6 +258,15 @@ class SimConfig:
             raise SimConfigError("encoder.index_angle_deg must lie in (-360, 360) deg")
         if not 0.0 <= self.encoder.error_rms_deg <= 0.1:
             raise SimConfigError("encoder.error_rms_deg must lie in [0, 0.1]")
+        mot = self.motored
+        if not (0.2 <= mot.manifold_bar <= 3.0 and 200.0 <= mot.ivc_temperature_k <= 600.0
+                and 250.0 <= mot.wall_temperature_k <= 700.0 and mot.woschni_c1 > 0.0
+                and mot.heat_transfer_scale >= 0.0 and mot.blowby_area_mm2 >= 0.0
+                and 0.0 < mot.blowby_discharge_coefficient <= 1.0):
+            raise SimConfigError(
+                "[motored]: need 0.2 <= manifold_bar <= 3 bar, 200 <= ivc_temperature_k <= 600 K, "
+                "250 <= wall_temperature_k <= 700 K, woschni_c1 > 0, heat_transfer_scale >= 0, "
+                "blowby_area_mm2 >= 0 and 0 < blowby_discharge_coefficient <= 1")
         if self.counters.start_ticks >= 2**self.counters.bits:
             raise SimConfigError("counters.start_ticks must be < 2**bits (or -1)")
 

@@ -65,7 +65,9 @@ class SimTestBed(Source):
         Engine cycles (720 deg) recorded after the trigger.
     seed : int
         Run seed (the encoder pattern has its own ``config.encoder.seed``).
-    mode : {"test_point", "coast_down"}
+    mode : {"test_point", "motored", "coast_down"}
+        ``"motored"`` (or ``config.combustion.motored``): no combustion, the dyno drives the
+        engine; ``load_nm`` is then ignored and the brake torque (negative) is computed.
     block_s : float
         Data per block, s.
     """
@@ -78,6 +80,8 @@ class SimTestBed(Source):
         Option("--cycles", int, "engine cycles (720 deg) to record (default 400)", 400),
         Option("--seed", int, "simulator seed; the same seed gives the same file (default 0)", 0),
         Option("--coast-down", bool, "record the encoder coast-down rig instead of the engine", False),
+        Option("--motored", bool, "fuel cut: the dynamometer drives the engine at --rpm, no combustion "
+                                  "(for `crankpress tdc`; --load is then ignored)", False),
         Option("--config", Path, "simulator parameters (TOML; see `crankpress sim-config`)"),
         Option("--sample-rate", float, f"ADC sample rate per channel, S/s (default: the --config file's, else "
                                        f"{AdcConfig.sample_rate_hz:g}; max 2.5e6)"),
@@ -85,29 +89,36 @@ class SimTestBed(Source):
     metadata_sections = ("engine", "sensors", "test_point", "simulator", "seed", "trigger_angle_deg")
 
     @classmethod
-    def from_options(cls, *, rpm=1000.0, load=10.0, cycles=400, seed=0, coast_down=False, config=None,
-                     sample_rate=None) -> SimTestBed:
+    def from_options(cls, *, rpm=1000.0, load=10.0, cycles=400, seed=0, coast_down=False, motored=False,
+                     config=None, sample_rate=None) -> SimTestBed:
         """The test bed from its :attr:`options`: ``config`` a TOML file (``crankpress sim-config``)."""
         cfg = SimConfig() if config is None else _read_config(Path(config))
         if sample_rate:
             cfg = cfg.replace(adc=dataclasses.replace(cfg.adc, sample_rate_hz=sample_rate))
-        mode = "coast_down" if coast_down else "test_point"
+        mode = "coast_down" if coast_down else "motored" if motored else "test_point"
         return cls(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed, mode=mode)
 
     @classmethod
-    def recording_stem(cls, *, rpm=1000.0, load=10.0, seed=0, coast_down=False, **options) -> str:
+    def recording_stem(cls, *, rpm=1000.0, load=10.0, seed=0, coast_down=False, motored=False, **options) -> str:
         if coast_down:
             return f"coastdown_seed{seed}"
+        if motored:
+            return f"sim_{rpm:g}rpm_motored_seed{seed}"
         return f"sim_{rpm:g}rpm_{load:g}Nm_seed{seed}"
 
     def __init__(self, config: SimConfig | None = None, *, speed_rpm: float = 1000.0,
                  load_nm: float = 10.0, cycles: int = 400, seed: int = 0,
                  mode: str = "test_point", block_s: float = 0.1):
-        if mode not in ("test_point", "coast_down"):
-            raise SourceError(f"mode must be 'test_point' or 'coast_down', not {mode!r}")
+        if mode not in ("test_point", "motored", "coast_down"):
+            raise SourceError(f"mode must be 'test_point', 'motored' or 'coast_down', not {mode!r}")
         if cycles < 1 or speed_rpm <= 0 or block_s <= 0:
             raise SourceError("need cycles >= 1, speed_rpm > 0 and block_s > 0")
-        self.config = cfg = config if config is not None else SimConfig()
+        cfg = config if config is not None else SimConfig()
+        if mode == "test_point" and cfg.combustion.motored:
+            mode = "motored"
+        elif mode == "motored" and not cfg.combustion.motored:
+            cfg = cfg.replace(combustion={"motored": True})
+        self.config = cfg
         self.mode = mode
         self.speed_rpm = float(speed_rpm)
         self.load_nm = float(load_nm)
@@ -156,13 +167,34 @@ class SimTestBed(Source):
             rng_c, n_draw, n_cyl, cfg.combustion)
         k0_rec = int(self._cycle_of(self.trigger_angle_deg)[0]) - self._k_first
         sample = slice(k0_rec, k0_rec + min(self.cycles, 200))
-        self.operating_point = cb.solve_operating_point(
-            self.geometry, cfg.combustion, cfg.gas_exchange, cfg.crank_train,
-            self.speed_rpm, self.load_nm, self._soc[sample], self._dur[sample],
-            self._energy[sample], self._theta_tab)
+        if mode == "motored":
+            self._motored_operating_point()
+        else:
+            self.operating_point = cb.solve_operating_point(
+                self.geometry, cfg.combustion, cfg.gas_exchange, cfg.crank_train,
+                self.speed_rpm, self.load_nm, self._soc[sample], self._dur[sample],
+                self._energy[sample], self._theta_tab)
         self._params = self._param_vector()
         self._h = h
         self.duration_s = self.cycles * 720.0 / (6.0 * self.speed_rpm)
+
+    def _motored_operating_point(self) -> None:
+        """Motored trace (the same every cycle) and the brake torque the dyno must give (< 0)."""
+        cfg, g = self.config, self.geometry
+        self._motored_trace = cb.motored_trace_bar(g, cfg.gas_exchange, cfg.motored, self._theta_tab,
+                                                   self.speed_rpm, cfg.engine.crankcase_pressure_bar)
+        imep_net = float(cb.cycle_metrics(g, self._theta_tab, self._motored_trace)["imep_net_bar"][0])
+        friction = float(cb.friction_torque_nm(g, cfg.crank_train, self.speed_rpm))
+        indicated_nm = imep_net * 1e5 * g.displacement_m3 / (4.0 * math.pi)
+        self.load_nm = indicated_nm - friction
+        self.operating_point = {
+            "manifold_pressure_bar": cfg.motored.manifold_bar,
+            "heat_nominal_j": 0.0,
+            "imep_net_bar": imep_net,
+            "friction_torque_nm": friction,
+            "fmep_bar": friction * 4.0 * math.pi / g.displacement_m3 * 1e-5,
+            "swept_volume_m3": g.swept_volume_m3,
+        }
 
     # ---- helpers ----------------------------------------------------------------------
     def _cycle_of(self, theta_deg):
@@ -203,14 +235,19 @@ class SimTestBed(Source):
         if idx.min() < 0 or idx.max() >= self._soc.shape[0]:
             raise RuntimeError("simulator ran past the drawn cycles")
         op = self.operating_point
-        soc, dur = self._soc[idx].ravel(), self._dur[idx].ravel()
-        heat = op["heat_nominal_j"] * self._energy[idx].ravel()
-        p = cb.pressure_traces_bar(self.geometry, self.config.combustion,
-                                   self.config.gas_exchange, self._theta_tab,
-                                   op["manifold_pressure_bar"], heat, soc, dur)
+        if self.mode == "motored":
+            p = np.repeat(self._motored_trace, idx.size * n_cyl, axis=0)
+            soc = dur = np.full(idx.size * n_cyl, np.nan)
+            released = np.zeros(idx.size * n_cyl)
+        else:
+            soc, dur = self._soc[idx].ravel(), self._dur[idx].ravel()
+            heat = op["heat_nominal_j"] * self._energy[idx].ravel()
+            p = cb.pressure_traces_bar(self.geometry, self.config.combustion,
+                                       self.config.gas_exchange, self._theta_tab,
+                                       op["manifold_pressure_bar"], heat, soc, dur)
+            gx, comb = self.config.gas_exchange, self.config.combustion
+            released = heat * cb.wiebe_fraction(gx.evo_deg, soc, dur, comb.wiebe_a, comb.wiebe_m)
         met = cb.cycle_metrics(self.geometry, self._theta_tab, p)
-        gx, comb = self.config.gas_exchange, self.config.combustion
-        released = heat * cb.wiebe_fraction(gx.evo_deg, soc, dur, comb.wiebe_a, comb.wiebe_m)
         p = p.reshape(len(ks), n_cyl, -1)
         for j, k in enumerate(ks):
             self._tables[k] = p[j]
@@ -340,7 +377,7 @@ class SimTestBed(Source):
         n_cyl = self.geometry.n_cylinders
         self._tables, self._cycle_truth = {}, {}
         self._noise_rng = np.random.default_rng(self._noise_seq)
-        yield Setpoint(0.0, self.speed_rpm, self.load_nm, "test_point")
+        yield Setpoint(0.0, self.speed_rpm, self.load_nm, self.mode)
         yield TruthEncoder(self.mark_deg.copy(), 0.0)
 
         # initial state: steady speed, coupling wound up by the brake torque
