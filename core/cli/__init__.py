@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .acquire import COMMANDS as ACQUIRE
     from .model import COMMANDS as MODEL
     from .process import COMMANDS as PROCESS
+    from .tdc import COMMANDS as TDC
     from .viewer import COMMANDS as VIZ
 
     parser = argparse.ArgumentParser(
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
-    for add in ACQUIRE + PROCESS + MODEL + VIZ:
+    for add in ACQUIRE + PROCESS + TDC + MODEL + VIZ:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)

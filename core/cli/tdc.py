@@ -1,0 +1,227 @@
+"""Command-line front end of the TDC offset from motored cycles: ``crankpress tdc``."""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+from .options import add_command, add_input, add_output, add_overwrite
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: Largest accepted difference between the two methods, deg (``--tolerance``).
+DEFAULT_TOLERANCE_DEG = 0.2
+
+
+class EngineFileError(ValueError):
+    """An engine description cannot be read or updated; the message names the file and key."""
+
+
+def add_tdc(sub) -> None:
+    p = add_command(
+        sub, "tdc", run_tdc,
+        help="the index-to-TDC angle (tdc_offset_deg) from motored cycles, into an engine description",
+        description=(
+            "Find where the 1 ppr index lies relative to the firing TDC of cylinder 1 from "
+            "motored (fuel-cut) cycles with cylinder pressure, by two methods: the angle of peak "
+            "pressure plus the thermodynamic loss angle estimated from the trace (a single-zone "
+            "fit with wall heat loss and blow-by), and the symmetry of the pressure curve "
+            "(corrected for the heat-loss asymmetry; the raw axis is shown too). Each is "
+            "reported with its spread over cycles, per cylinder. The offset (the index edge "
+            "lies tdc_offset_deg crank deg after the firing TDC) is written into an engine "
+            "description. Exits non-zero when the methods disagree by more than --tolerance "
+            "or no cycle is usable."
+        ),
+        epilog=(
+            "example:\n"
+            "  crankpress record --motored --rpm 1000 --cycles 40 -o recordings/motored.mcap\n"
+            "  crankpress tdc recordings/motored.mcap --encoder recordings/encoder.json -o engine.toml"
+        ),
+    )
+    add_input(p, "file", expects="a raw .mcap recording of motored cycles", help="raw recording (.mcap) of "
+              "motored (fuel-cut) cycles with cylinder pressure")
+    add_input(p, "--encoder", expects="an encoder calibration .json",
+              help="encoder calibration (.json from `crankpress calibrate`)")
+    add_input(p, "--engine", expects="an engine description .toml",
+              help="engine description (.toml): its [engine] tdc_offset_deg is the frame processed in, "
+                   "and -o writes a copy of it with the new offset")
+    add_output(p, "engine description to write (.toml); without -o only the summary is printed")
+    add_overwrite(p)
+    p.add_argument("--step", type=float, default=0.1,
+                   help="crank-angle grid step of the analysis, deg (default %(default)s; must divide 180)")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_DEG,
+                   help="largest accepted difference between the two methods, deg (default %(default)s)")
+    p.add_argument("--min-cycles", type=int, default=10,
+                   help="warn when a cylinder has fewer usable cycles (default %(default)s)")
+
+
+def read_engine_file(path: Path) -> dict:
+    """The ``[engine]`` table of an engine description (empty if it has none)."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except (OSError, ValueError) as exc:
+        raise EngineFileError(f"{path}: cannot read the engine description: {exc}") from None
+    engine = data.get("engine", {})
+    if not isinstance(engine, dict):
+        raise EngineFileError(f"{path}: [engine] must be a table")
+    off = engine.get("tdc_offset_deg", 0.0)
+    if isinstance(off, bool) or not isinstance(off, (int, float)) or not math.isfinite(off):
+        raise EngineFileError(f"{path}: engine.tdc_offset_deg must be a number of deg, got {off!r}")
+    return engine
+
+
+def _geometry(engine: dict, metadata: dict, path: Path):
+    """Geometry of the recording, with the lengths (mm) and ratios the engine file gives."""
+    from ..process.pipeline import PipelineConfig
+
+    geo = PipelineConfig.from_metadata(metadata).geometry
+    keys = {"bore_mm": "bore_m", "stroke_mm": "stroke_m", "conrod_mm": "conrod_m"}
+    changes = {m: float(engine[k]) * 1e-3 for k, m in keys.items() if k in engine}
+    if "compression_ratio" in engine:
+        changes["compression_ratio"] = float(engine["compression_ratio"])
+    if "firing_tdc_deg" in engine:
+        tdc = tuple(float(v) for v in engine["firing_tdc_deg"])
+        changes.update(firing_tdc_deg=tdc, n_cylinders=len(tdc))
+    if not changes:
+        return None
+    import dataclasses
+
+    try:
+        return dataclasses.replace(geo, **changes)
+    except ValueError as exc:
+        raise EngineFileError(f"{path}: [engine]: {exc}") from None
+
+
+_OFFSET_LINE = re.compile(r"^(\s*tdc_offset_deg\s*=\s*)([^#\n]*?)(\s*(#.*)?)$")
+_TABLE_LINE = re.compile(r"^\s*\[")
+
+
+def set_tdc_offset(text: str, offset_deg: float) -> str:
+    """``text`` of an engine description with ``[engine] tdc_offset_deg`` set; other lines unchanged.
+
+    The value of an existing ``tdc_offset_deg`` line of the ``[engine]`` table is replaced
+    (its comment kept); otherwise the line is added right after the ``[engine]`` header, or
+    an ``[engine]`` table is appended.
+    """
+    value = f"{offset_deg:.3f}"
+    lines = text.splitlines(keepends=True)
+    in_engine, header = False, None
+    for i, line in enumerate(lines):
+        stripped = line.strip()
+        if _TABLE_LINE.match(line):
+            in_engine = stripped.split("#")[0].strip() == "[engine]"
+            if in_engine:
+                header = i
+            continue
+        m = _OFFSET_LINE.match(line.rstrip("\r\n")) if in_engine else None
+        if m:
+            end = line[len(line.rstrip("\r\n")):]
+            lines[i] = f"{m.group(1)}{value}{m.group(3) or ''}{end}"
+            return "".join(lines)
+    new = (f"tdc_offset_deg = {value}    # the index edge lies this many crank deg after the firing TDC of "
+           "cylinder 1 (crankpress tdc)\n")
+    if header is not None:
+        lines.insert(header + 1, new)
+        return "".join(lines)
+    sep = "" if not text or text.endswith("\n") else "\n"
+    return text + sep + ("\n" if text else "") + "[engine]\n" + new
+
+
+def _minimal_engine_text(metadata: dict, source: Path) -> str:
+    eng = metadata.get("engine", {})
+    lines = [f"# engine description written by `crankpress tdc {source.name}`", "[engine]"]
+    for key, mm in (("bore_m", "bore_mm"), ("stroke_m", "stroke_mm"), ("conrod_m", "conrod_mm")):
+        if key in eng:
+            lines.append(f"{mm} = {1e3 * float(eng[key]):.4g}")
+    if "compression_ratio" in eng:
+        lines.append(f"compression_ratio = {float(eng['compression_ratio']):g}")
+    if "firing_tdc_deg" in eng:
+        lines.append(f"cylinders = {len(eng['firing_tdc_deg'])}")
+        lines.append("firing_tdc_deg = [" + ", ".join(f"{float(v):g}" for v in eng["firing_tdc_deg"]) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: float) -> str:
+    return "    -" if not math.isfinite(v) else f"{v:+.3f}"
+
+
+def format_tdc_summary(res, source: Path, tolerance_deg: float) -> str:
+    """Readable summary of a :class:`~crankpress.process.tdc.TdcResult`."""
+    import numpy as np
+
+    from ..process.tdc import rejection_groups
+
+    cyls = sorted(res.thermodynamic.per_cylinder)
+    speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
+    lines = [f"TDC offset from {source} ({speed}mode {res.mode or 'unknown'}; processed with "
+             f"tdc_offset_deg = {res.processing_offset_deg:g}):",
+             f"  {'method':<38} {'offset deg':>10} {'std':>6} {'n':>4}  " + "  ".join(f"cyl {c:<3}" for c in cyls)]
+    rows = ((res.thermodynamic, "thermodynamic loss angle"),
+            (res.symmetry, "curve symmetry, heat-loss corrected"),
+            (res.symmetry_raw, "curve symmetry, raw (biased by losses)"))
+    for m, label in rows:
+        per = "  ".join(f"{_fmt(float(np.mean(m.per_cylinder[c]))) if len(m.per_cylinder[c]) else '    -':>7}"
+                        for c in cyls)
+        lines.append(f"  {label:<38} {_fmt(m.mean_deg):>10} {m.std_deg:6.3f} {m.n:>4}  {per}")
+    la = res.loss_angle
+    lines.append(f"  loss angle fitted from the traces: {la.mean_deg:+.3f} deg (std {la.std_deg:.3f}; "
+                 "peak pressure before TDC)")
+    lines.append(f"  methods differ by {res.disagreement_deg:.3f} deg (tolerance {tolerance_deg:g}); standard "
+                 f"error of the offset {res.thermodynamic.std_deg / math.sqrt(max(res.thermodynamic.n, 1)):.3f} deg")
+    lines.append(f"  cylinder-cycles used {res.thermodynamic.n}, rejected {len(res.rejected)}")
+    for n, example in rejection_groups(res.rejected):
+        lines.append(f"    {n} x {example}")
+    for w in res.warnings:
+        lines.append(f"warning: {w}")
+    lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
+                 f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
+    return "\n".join(lines)
+
+
+def run_tdc(args) -> int:
+    from ..process.calibration import EncoderCalibration, encoder_ppr
+    from ..process.tdc import TdcError, find_tdc_offset
+    from ..recording.output import atomic_output, check_output
+    from ..recording.reader import open_recording
+
+    if not (math.isfinite(args.step) and 0 < args.step <= 1.0):
+        raise ValueError(f"--step must lie in (0, 1] deg (got {args.step}); e.g. 0.1 or 0.2")
+    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise ValueError(f"--tolerance must be > 0 deg (got {args.tolerance}); e.g. {DEFAULT_TOLERANCE_DEG}")
+    inputs = (args.file, args.encoder, args.engine)
+    if args.output is not None:
+        check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
+    engine = read_engine_file(args.engine) if args.engine else {}
+    rec = open_recording(args.file)
+    geometry = _geometry(engine, rec.metadata, args.engine) if engine else None
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
+    if cal is None:
+        print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
+    res = find_tdc_offset(args.file, calibration=cal, processing_offset_deg=float(engine.get("tdc_offset_deg", 0.0)),
+                          step_deg=args.step, geometry=geometry, min_cycles=args.min_cycles)
+    print(format_tdc_summary(res, args.file, args.tolerance))
+    if not res.disagreement_deg <= args.tolerance:
+        raise TdcError(f"{args.file}: the thermodynamic and symmetry methods differ by {res.disagreement_deg:.3f} "
+                       f"deg, more than --tolerance {args.tolerance:g} deg; nothing written. Check that the "
+                       "cycles are motored and the pegging (manifold channel), or record more cycles")
+    if args.output is not None:
+        if args.engine:
+            text = set_tdc_offset(args.engine.read_text(), res.offset_deg)
+        else:
+            text = set_tdc_offset(_minimal_engine_text(rec.metadata, args.file), res.offset_deg)
+        written = tomllib.loads(text)["engine"]["tdc_offset_deg"]
+        if abs(written - round(res.offset_deg, 3)) > 1e-9:  # pragma: no cover - a broken edit
+            raise EngineFileError(f"{args.output}: the offset could not be written into the engine description")
+        with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description") as tmp:
+            Path(tmp).write_text(text)
+        print(f"wrote {args.output}")
+    return 0
+
+
+COMMANDS = (add_tdc,)

@@ -1,0 +1,406 @@
+"""The index-to-TDC angle (``tdc_offset_deg``) from motored cycles (``crankpress tdc``).
+
+The recording is processed on a fine crank-angle grid in the frame given by
+``processing_offset_deg`` (0 = the index frame: the 1 ppr index edge taken as the firing
+TDC of cylinder 1). Each cylinder's trace around each of its firing TDCs is then
+analysed on its own (a *cylinder-cycle*):
+
+1. **Single-zone fit.** ``ln p`` over local -60..+60 deg is fitted by least squares with
+   ``ln p = a - int gamma(T) dlnV(x - d) - k_h H(x) - k_b M(x)`` where ``x`` is the angle
+   from the nominal TDC, ``d`` the TDC position sought, ``gamma = g0 - g1 (T - 300 K)``,
+   ``H`` the integrated wall heat loss of Hohenberg's correlation (shape
+   ``(gamma - 1) p^0.8 T^-0.4 A_w (T - T_wall) / (p V)``) and ``M`` the integrated ring
+   leak (shape ``sqrt(T) / V``); ``T`` follows from ``p V`` (ideal gas, the charge at
+   ``T_REF_K`` at intake BDC). For fixed ``d`` the model is linear in
+   ``(a, g0, g1, k_h, k_b)``; ``d`` minimises the weighted residual (weights ``p``).
+2. **Thermodynamic loss angle.** The loss angle is the fitted model's peak angle minus
+   its TDC (negative: losses put the peak before TDC). TDC = the *measured* angle of peak
+   pressure minus that loss angle. Both peak angles use the same estimator (a parabola
+   through +-2 deg of the sampled maximum), so its own bias cancels.
+3. **Pressure-curve symmetry.** The mean midpoint of the angle pairs at equal pressure,
+   over levels 50..90 % of Pmax. Raw, it lies before TDC by about the loss angle (losses
+   make the curve lopsided), and is reported as such; corrected, the same estimator's
+   bias on the fitted model curve is taken off.
+
+The offset of a cylinder-cycle whose TDC lies at ``x`` (deg after its nominal TDC in the
+processing frame) is ``processing_offset_deg - x``: the index lies that many deg after
+the firing TDC (the convention of ``tdc_offset_deg``, docs/processing-pressure.md).
+Cylinder-cycles are rejected (with the reason) when the trace is incomplete, when they
+show a heat release (a fired cycle) or a peak far from TDC, or when the fit fails.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from ..conventions import CYCLE_DEG
+from ..engine import EngineGeometry
+
+__all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
+           "find_tdc_offset", "rejection_groups", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
+
+#: Half width of the analysed window around each TDC, deg.
+WINDOW_DEG = 60.0
+#: Assumed charge temperature at intake BDC (sets the temperature scale of the fit), K.
+T_REF_K = 330.0
+#: Assumed wall temperature of the heat-loss shape, K.
+T_WALL_K = 400.0
+#: Equal-pressure levels of the symmetry method, fractions of Pmax.
+SYMMETRY_LEVELS = np.linspace(0.5, 0.9, 17)
+#: Half width of the parabola through the peak, deg.
+PEAK_HALF_WIDTH_DEG = 2.0
+#: Apparent heat release over -40..+80 deg, as a fraction of the compression work, above
+#: which a cylinder-cycle counts as fired.
+FIRED_HEAT_FRACTION = 0.15
+
+
+class TdcError(ValueError):
+    """The recording cannot give the TDC offset (no usable motored cycles, methods disagree)."""
+
+
+@dataclass(frozen=True)
+class MethodStats:
+    """One method's offsets, deg: per cylinder (1-based keys) and over all cylinder-cycles."""
+
+    name: str
+    per_cylinder: dict  # cylinder -> ndarray of offsets, deg
+
+    @property
+    def values_deg(self) -> np.ndarray:
+        parts = [v for v in self.per_cylinder.values() if len(v)]
+        return np.concatenate(parts) if parts else np.empty(0)
+
+    @property
+    def mean_deg(self) -> float:
+        """Mean of the per-cylinder means (every indicated cylinder weighs the same)."""
+        means = [float(np.mean(v)) for v in self.per_cylinder.values() if len(v)]
+        return float(np.mean(means)) if means else math.nan
+
+    @property
+    def std_deg(self) -> float:
+        v = self.values_deg
+        return float(np.std(v, ddof=1)) if v.size > 1 else math.nan
+
+    @property
+    def n(self) -> int:
+        return int(self.values_deg.size)
+
+
+@dataclass
+class TdcResult:
+    """Everything ``crankpress tdc`` reports."""
+
+    processing_offset_deg: float
+    thermodynamic: MethodStats
+    symmetry_raw: MethodStats
+    symmetry: MethodStats
+    loss_angle: MethodStats  # the fitted loss angle per cylinder-cycle, deg (negative: peak before TDC)
+    rejected: list = field(default_factory=list)  # (cycle, cylinder, reason)
+    warnings: list = field(default_factory=list)
+    mode: str | None = None
+    speed_rpm: float | None = None
+
+    @property
+    def offset_deg(self) -> float:
+        """The answer: the thermodynamic loss-angle method's mean offset."""
+        return self.thermodynamic.mean_deg
+
+    @property
+    def disagreement_deg(self) -> float:
+        return abs(self.thermodynamic.mean_deg - self.symmetry.mean_deg)
+
+
+# ---- one cylinder-cycle -------------------------------------------------------------------
+def _peak_angle(x_deg, p):
+    """Angle of the maximum: least-squares parabola through +-PEAK_HALF_WIDTH_DEG of the sampled peak."""
+    i = int(np.argmax(p))
+    sel = np.abs(x_deg - x_deg[i]) <= PEAK_HALF_WIDTH_DEG + 1e-9
+    c2, c1, _ = np.polyfit(x_deg[sel] - x_deg[i], p[sel], 2)
+    return float(x_deg[i] - 0.5 * c1 / c2) if c2 < 0 else float(x_deg[i])
+
+
+def _symmetry_axis(x_deg, p):
+    """Mean midpoint of the equal-pressure angle pairs over SYMMETRY_LEVELS of the peak, deg."""
+    i = int(np.argmax(p))
+    pmax = p[i]
+    rise_x, rise_p = x_deg[:i + 1], p[:i + 1]
+    fall_x, fall_p = x_deg[i:][::-1], p[i:][::-1]
+    mids = []
+    for q in SYMMETRY_LEVELS * pmax:
+        # last crossing before the peak, first after it (monotone near the peak)
+        ja = np.nonzero(rise_p < q)[0]
+        jb = np.nonzero(fall_p < q)[0]
+        if not ja.size or not jb.size:
+            return math.nan
+        a = ja[-1]
+        b = jb[-1]
+        xa = rise_x[a] + (q - rise_p[a]) / (rise_p[a + 1] - rise_p[a]) * (rise_x[a + 1] - rise_x[a])
+        xb = fall_x[b] + (q - fall_p[b]) / (fall_p[b + 1] - fall_p[b]) * (fall_x[b + 1] - fall_x[b])
+        mids.append(0.5 * (xa + xb))
+    return float(np.mean(mids))
+
+
+def _cumtrapz(y, dx):
+    out = np.zeros_like(y)
+    np.cumsum(0.5 * (y[1:] + y[:-1]) * dx, out=out[1:])
+    return out
+
+
+class _Fit:
+    """Least-squares single-zone motored model of one trace, for a trial TDC position."""
+
+    def __init__(self, geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float, v_ref_m3: float):
+        self.geom, self.x, self.p = geom, x_deg, p_bar
+        self.lnp = np.log(p_bar)
+        self.w = p_bar / p_bar.max()
+        self.pv_ref = p_ref_bar * v_ref_m3
+        self.dx = math.radians(float(x_deg[1] - x_deg[0]))
+
+    def basis(self, d_deg: float):
+        g = self.geom
+        v = g.cylinder_volume_m3(self.x - d_deg)
+        t = T_REF_K * self.p * v / self.pv_ref
+        lnv = np.log(v)
+        dlnv = np.gradient(lnv, self.dx)
+        a_wall = 2.0 * g.piston_area_m2 + 4.0 * v / g.bore_m
+        heat = self.p ** 0.8 * t ** -0.4 * a_wall * (t - T_WALL_K) / (self.p * v) * 1e-3
+        leak = np.sqrt(t) / v * 1e-6
+        cols = [np.ones_like(lnv), -(lnv - lnv[0]), _cumtrapz((t - 300.0) * dlnv, self.dx) * 1e-3,
+                -_cumtrapz(heat, self.dx), -_cumtrapz(leak, self.dx)]
+        return np.stack(cols, axis=1)
+
+    def solve(self, d_deg: float):
+        a = self.basis(d_deg)
+        coef, *_ = np.linalg.lstsq(a * self.w[:, None], self.lnp * self.w, rcond=None)
+        model = a @ coef
+        return coef, model, float(np.sum((self.w * (self.lnp - model)) ** 2))
+
+    def best(self, guess_deg: float):
+        """TDC position minimising the residual, searched within 3 deg of ``guess_deg``."""
+        grid = guess_deg + np.arange(-3.0, 3.0 + 1e-9, 0.5)
+        rss = [self.solve(d)[2] for d in grid]
+        j = int(np.argmin(rss))
+        if j in (0, grid.size - 1):
+            return None
+        res = minimize_scalar(lambda d: self.solve(d)[2], bounds=(grid[j - 1], grid[j + 1]), method="bounded",
+                              options={"xatol": 1e-3})
+        return float(res.x)
+
+
+def _heat_fraction(geom, x_deg, p_bar, gamma=1.33):
+    """Apparent heat release over -40..+80 deg over the compression work -120..0 (fired > 0.15)."""
+    v = geom.cylinder_volume_m3(x_deg)
+    dv, dp = np.diff(v), np.diff(p_bar)
+    pm, vm = 0.5 * (p_bar[1:] + p_bar[:-1]), 0.5 * (v[1:] + v[:-1])
+    dq = gamma / (gamma - 1.0) * pm * dv + vm * dp / (gamma - 1.0)
+    xm = 0.5 * (x_deg[1:] + x_deg[:-1])
+    comp = -np.sum((pm * dv)[(xm >= -120.0) & (xm <= 0.0)])
+    return float(np.sum(dq[(xm >= -40.0) & (xm <= 80.0)]) / comp)
+
+
+def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float):
+    """TDC position of one motored trace by both methods, or the reason it cannot be used.
+
+    Parameters
+    ----------
+    geom : EngineGeometry
+    x_deg : ndarray
+        Uniform angles from the cylinder's nominal firing TDC in the processing frame, deg,
+        covering at least -120..+80 deg.
+    p_bar : ndarray
+        Absolute (pegged) pressure at ``x_deg``, bar.
+    p_ref_bar : float
+        Pressure at the intake BDC before (local -180 deg), bar: with ``T_REF_K`` the
+        temperature scale.
+
+    Returns
+    -------
+    dict or str
+        ``{"thermodynamic", "symmetry_raw", "symmetry", "loss_angle", "fit_tdc"}`` (deg,
+        positions of TDC after the nominal TDC, and the loss angle), or a reason string.
+    """
+    if not np.all(np.isfinite(p_bar)):
+        return "incomplete trace (an excluded revolution or the end of the record)"
+    qf = _heat_fraction(geom, x_deg, p_bar)
+    if qf > FIRED_HEAT_FRACTION:
+        return f"fired cycle (heat release {100 * qf:.0f} % of the compression work; motored gives < 0)"
+    win = np.abs(x_deg) <= WINDOW_DEG + 1e-9
+    x, p = x_deg[win], p_bar[win]
+    if np.min(p) <= 0.0:
+        return "pegging failed (pressure <= 0 bar near TDC)"
+    x_pk = _peak_angle(x, p)
+    if abs(x_pk) > 10.0:
+        return f"not a motored compression (peak pressure {x_pk:+.1f} deg from the nominal TDC)"
+    sym_raw = _symmetry_axis(x, p)
+    if not math.isfinite(sym_raw):
+        return "no symmetric peak (no equal-pressure pairs at 50..90 % of Pmax within +-60 deg)"
+    fit = _Fit(geom, x, p, p_ref_bar, float(geom.cylinder_volume_m3(-180.0)))
+    d = fit.best(sym_raw)
+    if d is None:
+        return f"single-zone fit failed (no TDC within 3 deg of the symmetry axis {sym_raw:+.2f} deg)"
+    coef, model, _ = fit.solve(d)
+    if not (1.2 < coef[1] < 1.5):
+        return f"single-zone fit failed (gamma {coef[1]:.3f} at 300 K, expected 1.2..1.5: not motored air)"
+    p_model = np.exp(model)
+    rel_rms = float(np.sqrt(np.mean((p - p_model) ** 2)) / p.max())
+    if rel_rms > 0.01:
+        return f"single-zone fit failed (residual {100 * rel_rms:.1f} % of Pmax RMS, more than 1 %)"
+    loss = _peak_angle(x, p_model) - d
+    sym_bias = _symmetry_axis(x, p_model) - d
+    return {"thermodynamic": x_pk - loss, "symmetry_raw": sym_raw, "symmetry": sym_raw - sym_bias,
+            "loss_angle": loss, "fit_tdc": d}
+
+
+# ---- a whole processed recording ------------------------------------------------------------
+def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar, *,
+                      processing_offset_deg: float = 0.0, cylinders=None) -> TdcResult:
+    """Offsets of every usable cylinder-cycle of a continuous pressure record.
+
+    Parameters
+    ----------
+    geom : EngineGeometry
+    first_index : int
+        Grid index of row 0 (angle ``first_index * step_deg``, processing frame).
+    step_deg : float
+    p_bar : ndarray (n, n_cylinders)
+        Absolute pressure of every cylinder, NaN where not processed.
+    processing_offset_deg : float
+        The TDC offset the processing used (0 = the index frame).
+    cylinders : sequence of int, optional
+        1-based cylinder of each column (default 1..n_cylinders).
+    """
+    n, n_col = p_bar.shape
+    cylinders = list(cylinders or range(1, n_col + 1))
+    lo_deg, hi_deg = first_index * step_deg, (first_index + n - 1) * step_deg
+    half = int(round(180.0 / step_deg))
+    x_local = step_deg * np.arange(-half, half + 1)
+    names = ("thermodynamic", "symmetry_raw", "symmetry", "loss_angle")
+    per = {k: {c: [] for c in cylinders} for k in names}
+    rejected = []
+    for col, cyl in enumerate(cylinders):
+        tdc0 = geom.firing_tdc_deg[cyl - 1]
+        k_first = math.ceil((lo_deg + 180.0 - tdc0) / CYCLE_DEG)
+        k_last = math.floor((hi_deg - 180.0 - tdc0) / CYCLE_DEG)
+        for k in range(k_first, k_last + 1):
+            centre = int(round((CYCLE_DEG * k + tdc0) / step_deg)) - first_index
+            rows = slice(centre - half, centre + half + 1)
+            trace = p_bar[rows, col]
+            res = analyse_cylinder_cycle(geom, x_local, trace, float(np.nanmean(trace[:int(5 / step_deg)])))
+            if isinstance(res, str):
+                rejected.append((k, cyl, res))
+                continue
+            for key in names:
+                val = res[key] if key == "loss_angle" else processing_offset_deg - res[key]
+                per[key][cyl].append(val)
+    stats = {k: MethodStats(k, {c: np.asarray(v) for c, v in per[k].items()}) for k in names}
+    return TdcResult(processing_offset_deg, stats["thermodynamic"], stats["symmetry_raw"], stats["symmetry"],
+                     stats["loss_angle"], rejected)
+
+
+def rejection_groups(rejected) -> list:
+    """``[(count, first reason), ...]`` of rejected cylinder-cycles, grouped by the reason's kind
+    (its text before `` (``), most frequent first."""
+    groups: dict = {}
+    for _, _, reason in rejected:
+        kind = reason.split(" (")[0]
+        n, example = groups.get(kind, (0, reason))
+        groups[kind] = (n + 1, example)
+    return sorted(groups.values(), key=lambda g: -g[0])
+
+
+def _continuous_pressure(blocks):
+    """(first_index, step_deg, p_bar (n, n_cyl)) of CylinderPressure blocks, NaN in the gaps."""
+    if not blocks:
+        return None
+    step = blocks[0].step_deg
+    starts = [int(round(b.theta0_deg / step)) for b in blocks]
+    first = min(starts)
+    n = max(s + b.pressure_bar.shape[0] for s, b in zip(starts, blocks)) - first
+    out = np.full((n, blocks[0].pressure_bar.shape[1]), np.nan)
+    for s, b in zip(starts, blocks):
+        out[s - first:s - first + b.pressure_bar.shape[0]] = b.pressure_bar
+    return first, step, out
+
+
+def find_tdc_offset(path, *, calibration=None, processing_offset_deg: float = 0.0, step_deg: float = 0.1,
+                    geometry: EngineGeometry | None = None, min_cycles: int = 10) -> TdcResult:
+    """Process a motored recording on a fine grid and find its TDC offset by both methods.
+
+    Parameters
+    ----------
+    path : path
+        Raw recording (.mcap) of motored (fuel-cut) cycles with cylinder pressure.
+    calibration : EncoderCalibration, optional
+    processing_offset_deg : float
+        TDC offset to process with (0 = the index frame; ``TdcResult.processing_offset_deg``
+        says which was used); the answer does not depend on it beyond the windowing.
+    step_deg : float
+        Fine grid step, deg (it must divide 180).
+    geometry : EngineGeometry, optional
+        Overrides the recording's ``engine`` metadata.
+    min_cycles : int
+        Fewer usable cycles per cylinder than this give a warning.
+
+    Raises
+    ------
+    TdcError
+        No usable cylinder-cycle (the reasons are in the message).
+    """
+    import dataclasses
+
+    from ..recording import blocks as B
+    from ..recording.reader import open_recording
+    from .coalesce import coalesce
+    from .offline import COALESCE_S, RAW_TOPICS
+    from .pipeline import PipelineConfig, recording_kind, run
+
+    rec = open_recording(path)
+    try:
+        kind = recording_kind(t.topic for t in rec.topics())
+    except ValueError as e:
+        raise TdcError(f"{path}: {e}") from None
+    if kind != "encoder":
+        raise TdcError(f"{path}: a tooth-wheel recording has no cylinder pressure path; "
+                       "record an encoder and pressure channels")
+    config = PipelineConfig.from_metadata(rec.metadata, calibration=calibration, step_deg=step_deg)
+    if geometry is not None:
+        config = dataclasses.replace(config, geometry=geometry)
+    if "tdc_offset_deg" in {f.name for f in dataclasses.fields(config)}:
+        config = dataclasses.replace(config, tdc_offset_deg=float(processing_offset_deg))
+    else:  # a pipeline that cannot shift the frame: the index frame (the answer is the same)
+        processing_offset_deg = 0.0
+    pressure, skipped = [], []
+    blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
+    for d in run(blocks, config):
+        if isinstance(d, B.CylinderPressure):
+            pressure.append(d)
+        elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
+            skipped.append(d.detail)
+    tp = rec.metadata.get("test_point", {})
+    cont = _continuous_pressure(pressure)
+    if cont is None:
+        raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
+                       f"excluded{': ' + skipped[0] if skipped else ''})")
+    res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=processing_offset_deg)
+    res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
+    if skipped:
+        res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
+    if res.mode is not None and res.mode != "motored":
+        res.warnings.append(f"the recording's test_point.mode is {res.mode!r}, not 'motored'")
+    fired = sum(r.startswith("fired") for _, _, r in res.rejected)
+    if fired:
+        res.warnings.append(f"{fired} cylinder-cycles show a heat release (fired): record with the fuel cut")
+    if res.thermodynamic.n == 0:
+        groups = "; ".join(f"{n} x {example}" for n, example in rejection_groups(res.rejected))
+        mode = f" The recording's test_point.mode is {res.mode!r}." if res.mode not in (None, "motored") else ""
+        raise TdcError(f"{path}: no usable motored cylinder-cycle ({len(res.rejected)} rejected: {groups}).{mode} "
+                       "Record motored (fuel-cut) cycles with cylinder pressure, e.g. `crankpress record --motored`")
+    few = [c for c, v in res.thermodynamic.per_cylinder.items() if len(v) < min_cycles]
+    if few:
+        res.warnings.append(f"fewer than {min_cycles} usable cycles on cylinder(s) "
+                            f"{', '.join(map(str, few))}: the spread is poorly known; record more cycles")
+    return res
