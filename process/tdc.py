@@ -15,8 +15,8 @@ analysed on its own (a *cylinder-cycle*):
    ``(a, g0, g1, k_h, k_b)``; ``d`` minimises the weighted residual (weights ``p``).
 2. **Thermodynamic loss angle.** The loss angle is the fitted model's peak angle minus
    its TDC (negative: losses put the peak before TDC). TDC = the *measured* angle of peak
-   pressure minus that loss angle. Both peak angles use the same estimator (a parabola
-   through +-2 deg of the sampled maximum), so its own bias cancels.
+   pressure minus that loss angle. Both peak angles use the same estimator (the vertex of a
+   parabola over +-6 deg around the raw symmetry axis), so its own bias cancels.
 3. **Pressure-curve symmetry.** The mean midpoint of the angle pairs at equal pressure,
    over levels 50..90 % of Pmax. Raw, it lies before TDC by about the loss angle (losses
    make the curve lopsided), and is reported as such; corrected, the same estimator's
@@ -51,8 +51,8 @@ T_REF_K = 330.0
 T_WALL_K = 400.0
 #: Equal-pressure levels of the symmetry method, fractions of Pmax.
 SYMMETRY_LEVELS = np.linspace(0.5, 0.9, 17)
-#: Half width of the parabola through the peak, deg.
-PEAK_HALF_WIDTH_DEG = 2.0
+#: Half width of the parabola through the peak, deg (wide: the vertex of a flat peak in noise).
+PEAK_HALF_WIDTH_DEG = 6.0
 #: Apparent heat release over -40..+80 deg, as a fraction of the compression work, above
 #: which a cylinder-cycle counts as fired.
 FIRED_HEAT_FRACTION = 0.15
@@ -115,12 +115,11 @@ class TdcResult:
 
 
 # ---- one cylinder-cycle -------------------------------------------------------------------
-def _peak_angle(x_deg, p):
-    """Angle of the maximum: least-squares parabola through +-PEAK_HALF_WIDTH_DEG of the sampled peak."""
-    i = int(np.argmax(p))
-    sel = np.abs(x_deg - x_deg[i]) <= PEAK_HALF_WIDTH_DEG + 1e-9
-    c2, c1, _ = np.polyfit(x_deg[sel] - x_deg[i], p[sel], 2)
-    return float(x_deg[i] - 0.5 * c1 / c2) if c2 < 0 else float(x_deg[i])
+def _peak_angle(x_deg, p, centre_deg: float):
+    """Angle of the maximum: vertex of the least-squares parabola over ``centre +- PEAK_HALF_WIDTH_DEG``."""
+    sel = np.abs(x_deg - centre_deg) <= PEAK_HALF_WIDTH_DEG + 1e-9
+    c2, c1, _ = np.polyfit(x_deg[sel] - centre_deg, p[sel], 2)
+    return float(centre_deg - 0.5 * c1 / c2) if c2 < 0 else math.nan
 
 
 def _symmetry_axis(x_deg, p):
@@ -180,8 +179,8 @@ class _Fit:
         return coef, model, float(np.sum((self.w * (self.lnp - model)) ** 2))
 
     def best(self, guess_deg: float):
-        """TDC position minimising the residual, searched within 3 deg of ``guess_deg``."""
-        grid = guess_deg + np.arange(-3.0, 3.0 + 1e-9, 0.5)
+        """TDC position minimising the residual, searched from 1.5 deg before to 3 deg after ``guess_deg``."""
+        grid = guess_deg + np.arange(-1.5, 3.0 + 1e-9, 0.5)  # losses put the axis before TDC
         rss = [self.solve(d)[2] for d in grid]
         j = int(np.argmin(rss))
         if j in (0, grid.size - 1):
@@ -232,16 +231,19 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float)
     x, p = x_deg[win], p_bar[win]
     if np.min(p) <= 0.0:
         return "pegging failed (pressure <= 0 bar near TDC)"
-    x_pk = _peak_angle(x, p)
-    if abs(x_pk) > 10.0:
-        return f"not a motored compression (peak pressure {x_pk:+.1f} deg from the nominal TDC)"
+    i_pk = int(np.argmax(p))
+    if abs(x[i_pk]) > 10.0:
+        return f"not a motored compression (peak pressure {x[i_pk]:+.1f} deg from the nominal TDC)"
     sym_raw = _symmetry_axis(x, p)
     if not math.isfinite(sym_raw):
         return "no symmetric peak (no equal-pressure pairs at 50..90 % of Pmax within +-60 deg)"
+    x_pk = _peak_angle(x, p, sym_raw)
+    if not math.isfinite(x_pk):
+        return "no symmetric peak (the pressure is not concave around its maximum)"
     fit = _Fit(geom, x, p, p_ref_bar, float(geom.cylinder_volume_m3(-180.0)))
     d = fit.best(sym_raw)
     if d is None:
-        return f"single-zone fit failed (no TDC within 3 deg of the symmetry axis {sym_raw:+.2f} deg)"
+        return f"single-zone fit failed (no TDC within -1.5..+3 deg of the symmetry axis {sym_raw:+.2f} deg)"
     coef, model, _ = fit.solve(d)
     if not (1.2 < coef[1] < 1.5):
         return f"single-zone fit failed (gamma {coef[1]:.3f} at 300 K, expected 1.2..1.5: not motored air)"
@@ -249,7 +251,7 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float)
     rel_rms = float(np.sqrt(np.mean((p - p_model) ** 2)) / p.max())
     if rel_rms > 0.01:
         return f"single-zone fit failed (residual {100 * rel_rms:.1f} % of Pmax RMS, more than 1 %)"
-    loss = _peak_angle(x, p_model) - d
+    loss = _peak_angle(x, p_model, sym_raw) - d
     sym_bias = _symmetry_axis(x, p_model) - d
     return {"thermodynamic": x_pk - loss, "symmetry_raw": sym_raw, "symmetry": sym_raw - sym_bias,
             "loss_angle": loss, "fit_tdc": d}

@@ -3,7 +3,6 @@
 import math
 import subprocess
 import sys
-import tomllib
 
 import numpy as np
 import pytest
@@ -17,6 +16,11 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.cli.tdc import set_tdc_offset
 from crankpress.recording.reader import open_recording
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 #: A smaller three-cylinder engine than the simulator's default (999 cc, 71.9 x 82 mm).
 OTHER_ENGINE = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
@@ -106,7 +110,7 @@ def _record_motored(path, phi_deg, rpm, overrides=(), seed=1):
     cfg = SimConfig().replace(encoder={"index_angle_deg": phi_deg}, **dict(overrides))
     (path.parent / f"{path.stem}.toml").write_text(cfg.to_toml())
     assert main(["record", "--config", str(path.parent / f"{path.stem}.toml"), "--motored", "--rpm", str(rpm),
-                 "--cycles", "14", "--seed", str(seed), "--sample-rate", "40000", "-o", str(path), "-q"]) == 0
+                 "--cycles", "12", "--seed", str(seed), "--sample-rate", "25000", "-o", str(path), "-q"]) == 0
 
 
 def _tdc_cli(*args):
@@ -129,7 +133,7 @@ def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
     user = ("# my engine\n[engine]\nname = \"test engine\"   # three cylinders\nbore_mm = 71.9\n"
             "tdc_offset_deg = 0.0   # to be measured\n\n[operating_point]\nspeed_rpm = 1000.0\n")
     (d / "user.toml").write_text(user)
-    for name, (phi, rpm, _) in cases.items():
+    for name, (phi, _rpm, _over) in cases.items():
         extra = ["--engine", d / "user.toml"] if name == "c" else []
         r = _tdc_cli(d / f"{name}.mcap", *extra, "-o", d / f"{name}_engine.toml")
         assert r.returncode == 0, r.stderr
@@ -142,13 +146,14 @@ def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
     assert minimal["bore_mm"] == pytest.approx(71.9) and minimal["compression_ratio"] == 10.5
 
 
-def test_tdc_refuses_a_fired_recording(tmp_path):
+def test_tdc_refuses_a_fired_recording(tmp_path, capsys):
     record(SimTestBed(speed_rpm=1200.0, load_nm=15.0, cycles=5, seed=2,
                       config=SimConfig().replace(adc={"sample_rate_hz": 25e3})), tmp_path / "fired.mcap",
            progress=False)
-    r = _tdc_cli(tmp_path / "fired.mcap", "-o", tmp_path / "engine.toml")
-    assert r.returncode != 0 and not (tmp_path / "engine.toml").exists()
-    assert "fired cycle" in r.stderr and "--motored" in r.stderr and "Traceback" not in r.stderr
+    assert main(["tdc", str(tmp_path / "fired.mcap"), "-o", str(tmp_path / "engine.toml")]) == 2
+    err = capsys.readouterr().err
+    assert not (tmp_path / "engine.toml").exists()
+    assert "fired cycle" in err and "test_point.mode is 'test_point'" in err and "--motored" in err
 
 
 def test_tdc_exits_non_zero_when_the_methods_disagree(motored, capsys):
