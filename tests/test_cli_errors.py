@@ -69,6 +69,9 @@ def _argv(command: str, kind: str, d, out):
     if command == "process":
         bad = _bad(d, kind, ".mcap", model)
         return ["process", str(bad), "-o", str(out), "-q"], bad
+    if command == "tdc":
+        bad = _bad(d, kind, ".mcap", model)
+        return ["tdc", str(bad), "-o", str(d / "tdc_engine.toml")], bad
     if command == "train":
         bad = _bad(d, kind, ".mcap", raw)
         return ["train", str(bad), "-o", str(d / "m_out"), "-q", "--epochs", "1"], bad
