@@ -173,3 +173,38 @@ def test_set_tdc_offset_edits_only_that_line(text, expect):
     out = set_tdc_offset(text, 0.5123)
     assert out.startswith(expect)
     assert tomllib.loads(out)["engine"]["tdc_offset_deg"] == 0.512
+
+
+def test_offsets_follow_the_processing_frame_and_bad_cycles_are_rejected():
+    """A continuous record in a frame processed with offset 0.3 deg of an engine whose index lies
+    1.0 deg after TDC: every cylinder's TDC appears 0.7 deg early; one hole, one fired cycle."""
+    from crankpress.process.tdc import tdc_from_pressure
+
+    cfg = SimConfig().replace(**OTHER_ENGINE)
+    geom = cfg.engine.geometry()
+    table = cb.local_angle_table_deg(0.1)
+    motored = cb.motored_trace_bar(geom, cfg.gas_exchange, cfg.motored, table, 1500.0, 1.0)[0]
+    fired = cb.pressure_traces_bar(geom, cfg.combustion, cfg.gas_exchange, table, 0.5, np.array([350.0]),
+                                   np.array([-20.0]), np.array([55.0]))[0]
+    phi_deg, o0_deg, step = 1.0, 0.3, 0.1
+    psi = step * np.arange(int(5 * 720 / step))  # the record's frame: theta_true - phi + o0
+    rng = np.random.default_rng(5)
+    p = np.empty((psi.size, 3))
+    for c, tdc in enumerate(geom.firing_tdc_deg):
+        local = np.mod(psi + phi_deg - o0_deg - tdc + 360.0, 720.0) - 360.0
+        p[:, c] = motored[np.rint((local + 360.0) / step).astype(np.int64)]
+    fired_at = int(round((3 * 720 + 480 - (phi_deg - o0_deg)) / step))  # cylinder 3, cycle 3
+    p[fired_at - 3600:fired_at + 3600, 2] = fired[:7200]
+    hole = int(round((2 * 720 + 240) / step))  # cylinder 2, cycle 2
+    p[hole - 50:hole + 50, 1] = np.nan
+    p += rng.normal(0.0, 0.02, p.shape)
+    res = tdc_from_pressure(geom, 0, step, p, processing_offset_deg=o0_deg)
+    reasons = {(k, c): r for k, c, r in res.rejected}
+    assert reasons[(2, 2)].startswith("incomplete trace") and reasons[(3, 3)].startswith("fired cycle")
+    assert len(reasons) == 2 and res.thermodynamic.n == 12  # 4 + 5 + 5 TDCs with +-180 deg in the record
+    for method in (res.thermodynamic, res.symmetry):
+        assert abs(method.mean_deg - phi_deg) < 0.1
+        assert all(abs(np.mean(v) - phi_deg) < 0.1 for v in method.per_cylinder.values())
+    assert abs(res.symmetry_raw.mean_deg - phi_deg) > 0.4  # the raw axis is biased by the losses
+    truth_loss = float(cb.cycle_metrics(geom, table, motored[None])["theta_pmax_deg"][0])
+    assert abs(res.loss_angle.mean_deg - truth_loss) < 0.1
