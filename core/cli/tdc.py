@@ -53,7 +53,8 @@ def add_tdc(sub) -> None:
     add_output(p, "engine description to write (.toml); without -o only the summary is printed")
     add_overwrite(p)
     p.add_argument("--step", type=float, default=0.1,
-                   help="crank-angle grid step of the analysis, deg (default %(default)s; must divide 180)")
+                   help="crank-angle grid step of the analysis, deg (default %(default)s; a multiple of 0.1 "
+                        "that divides 180)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_DEG,
                    help="largest accepted difference between the two methods, deg (default %(default)s)")
     p.add_argument("--min-cycles", type=int, default=10,
@@ -184,14 +185,20 @@ def format_tdc_summary(res, source: Path, tolerance_deg: float) -> str:
     return "\n".join(lines)
 
 
+def _whole(x: float) -> bool:
+    return abs(x - round(x)) < 1e-6
+
+
 def run_tdc(args) -> int:
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.tdc import TdcError, find_tdc_offset
     from ..recording.output import atomic_output, check_output
     from ..recording.reader import open_recording
 
-    if not (math.isfinite(args.step) and 0 < args.step <= 1.0):
-        raise ValueError(f"--step must lie in (0, 1] deg (got {args.step}); e.g. 0.1 or 0.2")
+    step = args.step
+    if not (math.isfinite(step) and 0 < step <= 1.0 and _whole(step / 0.1) and _whole(180.0 / step)):
+        raise ValueError(f"--step must be a multiple of 0.1 deg that divides 180, at most 1 (got {args.step}); "
+                         "e.g. 0.1 or 0.2")
     if not (math.isfinite(args.tolerance) and args.tolerance > 0):
         raise ValueError(f"--tolerance must be > 0 deg (got {args.tolerance}); e.g. {DEFAULT_TOLERANCE_DEG}")
     inputs = (args.file, args.encoder, args.engine)
