@@ -1,9 +1,9 @@
 """The index-to-TDC angle (``tdc_offset_deg``) from motored cycles (``crankpress tdc``).
 
-The recording is processed on a fine crank-angle grid in the frame given by
-``processing_offset_deg`` (0 = the index frame: the 1 ppr index edge taken as the firing
-TDC of cylinder 1). Each cylinder's trace around each of its firing TDCs is then
-analysed on its own (a *cylinder-cycle*):
+The recording is processed on a fine crank-angle grid in the index frame (the 1 ppr
+index edge taken as the firing TDC of cylinder 1: ``tdc_offset_deg = 0``). Each
+cylinder's trace around each of its firing TDCs, as an expected offset (an engine
+file's) places them, is then analysed on its own (a *cylinder-cycle*):
 
 1. **Single-zone fit.** ``ln p`` over local -60..+60 deg is fitted by least squares with
    ``ln p = a - int gamma(T) dlnV(x - d) - k_h H(x) - k_b M(x)`` where ``x`` is the angle
@@ -22,9 +22,9 @@ analysed on its own (a *cylinder-cycle*):
    make the curve lopsided), and is reported as such; corrected, the same estimator's
    bias on the fitted model curve is taken off.
 
-The offset of a cylinder-cycle whose TDC lies at ``x`` (deg after its nominal TDC in the
-processing frame) is ``processing_offset_deg - x``: the index lies that many deg after
-the firing TDC (the convention of ``tdc_offset_deg``, docs/processing-pressure.md).
+The offset of a cylinder-cycle whose TDC lies ``x`` deg after its nominal TDC in a frame
+processed with offset ``o`` is ``o - x``: the index lies that many deg after the firing
+TDC (the convention of ``tdc_offset_deg``, docs/processing-pressure.md).
 Cylinder-cycles are rejected (with the reason) when the trace is incomplete, when they
 show a heat release (a fired cycle) or a peak far from TDC, or when the fit fails.
 """
@@ -94,7 +94,7 @@ class MethodStats:
 class TdcResult:
     """Everything ``crankpress tdc`` reports."""
 
-    processing_offset_deg: float
+    processing_offset_deg: float  # the frame processed in (0 = the index frame)
     thermodynamic: MethodStats
     symmetry_raw: MethodStats
     symmetry: MethodStats
@@ -103,6 +103,7 @@ class TdcResult:
     warnings: list = field(default_factory=list)
     mode: str | None = None
     speed_rpm: float | None = None
+    expected_offset_deg: float = 0.0  # where the analysis windows were centred
 
     @property
     def offset_deg(self) -> float:
@@ -259,7 +260,8 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float)
 
 # ---- a whole processed recording ------------------------------------------------------------
 def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar, *,
-                      processing_offset_deg: float = 0.0, cylinders=None) -> TdcResult:
+                      processing_offset_deg: float = 0.0, expected_offset_deg: float | None = None,
+                      cylinders=None) -> TdcResult:
     """Offsets of every usable cylinder-cycle of a continuous pressure record.
 
     Parameters
@@ -272,35 +274,42 @@ def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p
         Absolute pressure of every cylinder, NaN where not processed.
     processing_offset_deg : float
         The TDC offset the processing used (0 = the index frame).
+    expected_offset_deg : float, optional
+        Roughly where the offset is (e.g. an engine file's): the windows are centred on the
+        TDCs it predicts, so an offset of many degrees is found as well as a small one.
+        Default: ``processing_offset_deg`` (TDC where the processing put it).
     cylinders : sequence of int, optional
         1-based cylinder of each column (default 1..n_cylinders).
     """
     n, n_col = p_bar.shape
     cylinders = list(cylinders or range(1, n_col + 1))
+    expected = processing_offset_deg if expected_offset_deg is None else float(expected_offset_deg)
+    shift = processing_offset_deg - expected  # expected TDC position after the nominal one, processing frame
     lo_deg, hi_deg = first_index * step_deg, (first_index + n - 1) * step_deg
     half = int(round(180.0 / step_deg))
-    x_local = step_deg * np.arange(-half, half + 1)
     names = ("thermodynamic", "symmetry_raw", "symmetry", "loss_angle")
     per = {k: {c: [] for c in cylinders} for k in names}
     rejected = []
     for col, cyl in enumerate(cylinders):
-        tdc0 = geom.firing_tdc_deg[cyl - 1]
+        tdc0 = geom.firing_tdc_deg[cyl - 1] + shift
         k_first = math.ceil((lo_deg + 180.0 - tdc0) / CYCLE_DEG)
         k_last = math.floor((hi_deg - 180.0 - tdc0) / CYCLE_DEG)
         for k in range(k_first, k_last + 1):
-            centre = int(round((CYCLE_DEG * k + tdc0) / step_deg)) - first_index
-            rows = slice(centre - half, centre + half + 1)
-            trace = p_bar[rows, col]
+            centre_deg = CYCLE_DEG * k + tdc0
+            centre = int(round(centre_deg / step_deg))
+            # angles after the expected TDC of the rows around it
+            x_local = step_deg * np.arange(centre - half, centre + half + 1) - centre_deg
+            trace = p_bar[centre - half - first_index:centre + half + 1 - first_index, col]
             res = analyse_cylinder_cycle(geom, x_local, trace, float(np.nanmean(trace[:int(5 / step_deg)])))
             if isinstance(res, str):
                 rejected.append((k, cyl, res))
                 continue
             for key in names:
-                val = res[key] if key == "loss_angle" else processing_offset_deg - res[key]
+                val = res[key] if key == "loss_angle" else expected - res[key]
                 per[key][cyl].append(val)
     stats = {k: MethodStats(k, {c: np.asarray(v) for c, v in per[k].items()}) for k in names}
     return TdcResult(processing_offset_deg, stats["thermodynamic"], stats["symmetry_raw"], stats["symmetry"],
-                     stats["loss_angle"], rejected)
+                     stats["loss_angle"], rejected, expected_offset_deg=expected)
 
 
 def rejection_groups(rejected) -> list:
@@ -328,7 +337,7 @@ def _continuous_pressure(blocks):
     return first, step, out
 
 
-def find_tdc_offset(path, *, calibration=None, processing_offset_deg: float = 0.0, step_deg: float = 0.1,
+def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0, step_deg: float = 0.1,
                     geometry: EngineGeometry | None = None, min_cycles: int = 10) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
@@ -337,9 +346,11 @@ def find_tdc_offset(path, *, calibration=None, processing_offset_deg: float = 0.
     path : path
         Raw recording (.mcap) of motored (fuel-cut) cycles with cylinder pressure.
     calibration : EncoderCalibration, optional
-    processing_offset_deg : float
-        TDC offset to process with (0 = the index frame; ``TdcResult.processing_offset_deg``
-        says which was used); the answer does not depend on it beyond the windowing.
+    expected_offset_deg : float
+        Roughly where the offset is (an engine file's ``tdc_offset_deg``): the analysis
+        windows are centred on it. The recording itself is always processed in the index
+        frame (``PipelineConfig.tdc_offset_deg = 0``, whatever its metadata say), so the
+        answer does not depend on how (or whether) the pipeline applies an offset.
     step_deg : float
         Fine grid step, deg (it must divide 180).
     geometry : EngineGeometry, optional
@@ -372,9 +383,7 @@ def find_tdc_offset(path, *, calibration=None, processing_offset_deg: float = 0.
     if geometry is not None:
         config = dataclasses.replace(config, geometry=geometry)
     if "tdc_offset_deg" in {f.name for f in dataclasses.fields(config)}:
-        config = dataclasses.replace(config, tdc_offset_deg=float(processing_offset_deg))
-    else:  # a pipeline that cannot shift the frame: the index frame (the answer is the same)
-        processing_offset_deg = 0.0
+        config = dataclasses.replace(config, tdc_offset_deg=0.0)  # the index frame
     pressure, skipped = [], []
     blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
     for d in run(blocks, config):
@@ -387,7 +396,8 @@ def find_tdc_offset(path, *, calibration=None, processing_offset_deg: float = 0.
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
                        f"excluded{': ' + skipped[0] if skipped else ''})")
-    res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=processing_offset_deg)
+    res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=0.0,
+                            expected_offset_deg=expected_offset_deg)
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if skipped:
         res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")

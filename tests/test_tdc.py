@@ -175,29 +175,35 @@ def test_set_tdc_offset_edits_only_that_line(text, expect):
     assert tomllib.loads(out)["engine"]["tdc_offset_deg"] == 0.512
 
 
-def test_offsets_follow_the_processing_frame_and_bad_cycles_are_rejected():
-    """A continuous record in a frame processed with offset 0.3 deg of an engine whose index lies
-    1.0 deg after TDC: every cylinder's TDC appears 0.7 deg early; one hole, one fired cycle."""
-    from crankpress.process.tdc import tdc_from_pressure
-
+def _synthetic_record(phi_deg, o0_deg, step=0.1, n_cycles=5):
+    """The simulator's exact motored trace (other engine, 1500 rpm) on every cylinder of a continuous
+    record in the frame processed with offset ``o0`` of an engine whose index lies ``phi`` after TDC."""
     cfg = SimConfig().replace(**OTHER_ENGINE)
     geom = cfg.engine.geometry()
     table = cb.local_angle_table_deg(0.1)
     motored = cb.motored_trace_bar(geom, cfg.gas_exchange, cfg.motored, table, 1500.0, 1.0)[0]
-    fired = cb.pressure_traces_bar(geom, cfg.combustion, cfg.gas_exchange, table, 0.5, np.array([350.0]),
-                                   np.array([-20.0]), np.array([55.0]))[0]
-    phi_deg, o0_deg, step = 1.0, 0.3, 0.1
-    psi = step * np.arange(int(5 * 720 / step))  # the record's frame: theta_true - phi + o0
-    rng = np.random.default_rng(5)
+    psi = step * np.arange(int(n_cycles * 720 / step))  # the record's frame: theta_true - phi + o0
     p = np.empty((psi.size, 3))
     for c, tdc in enumerate(geom.firing_tdc_deg):
         local = np.mod(psi + phi_deg - o0_deg - tdc + 360.0, 720.0) - 360.0
-        p[:, c] = motored[np.rint((local + 360.0) / step).astype(np.int64)]
+        p[:, c] = motored[np.rint((local + 360.0) / 0.1).astype(np.int64)]
+    return cfg, geom, table, motored, p
+
+
+def test_offsets_follow_the_processing_frame_and_bad_cycles_are_rejected():
+    """A record processed with offset 0.3 deg of an engine whose index lies 1.0 deg after TDC: every
+    cylinder's TDC appears 0.7 deg early; one hole, one fired cycle."""
+    from crankpress.process.tdc import tdc_from_pressure
+
+    phi_deg, o0_deg, step = 1.0, 0.3, 0.1
+    cfg, geom, table, motored, p = _synthetic_record(phi_deg, o0_deg, step)
+    fired = cb.pressure_traces_bar(geom, cfg.combustion, cfg.gas_exchange, table, 0.5, np.array([350.0]),
+                                   np.array([-20.0]), np.array([55.0]))[0]
     fired_at = int(round((3 * 720 + 480 - (phi_deg - o0_deg)) / step))  # cylinder 3, cycle 3
     p[fired_at - 3600:fired_at + 3600, 2] = fired[:7200]
     hole = int(round((2 * 720 + 240) / step))  # cylinder 2, cycle 2
     p[hole - 50:hole + 50, 1] = np.nan
-    p += rng.normal(0.0, 0.02, p.shape)
+    p += np.random.default_rng(5).normal(0.0, 0.02, p.shape)
     res = tdc_from_pressure(geom, 0, step, p, processing_offset_deg=o0_deg)
     reasons = {(k, c): r for k, c, r in res.rejected}
     assert reasons[(2, 2)].startswith("incomplete trace") and reasons[(3, 3)].startswith("fired cycle")
@@ -208,3 +214,14 @@ def test_offsets_follow_the_processing_frame_and_bad_cycles_are_rejected():
     assert abs(res.symmetry_raw.mean_deg - phi_deg) > 0.4  # the raw axis is biased by the losses
     truth_loss = float(cb.cycle_metrics(geom, table, motored[None])["theta_pmax_deg"][0])
     assert abs(res.loss_angle.mean_deg - truth_loss) < 0.1
+
+
+def test_a_large_offset_is_found_around_the_expected_one():
+    from crankpress.process.tdc import tdc_from_pressure
+
+    _, geom, _, _, p = _synthetic_record(23.7, 0.0, 0.2, n_cycles=3)
+    p = p + np.random.default_rng(6).normal(0.0, 0.02, p.shape)
+    lost = tdc_from_pressure(geom, 0, 0.2, p)  # sought around TDC in the index frame: too far
+    assert lost.thermodynamic.n == 0 and all("not a motored compression" in r for _, _, r in lost.rejected)
+    res = tdc_from_pressure(geom, 0, 0.2, p, expected_offset_deg=25.0)  # e.g. an engine file's rough value
+    assert res.thermodynamic.n >= 6 and abs(res.offset_deg - 23.7) < 0.1 and abs(res.symmetry.mean_deg - 23.7) < 0.1

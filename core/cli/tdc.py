@@ -48,8 +48,8 @@ def add_tdc(sub) -> None:
     add_input(p, "--encoder", expects="an encoder calibration .json",
               help="encoder calibration (.json from `crankpress calibrate`)")
     add_input(p, "--engine", expects="an engine description .toml",
-              help="engine description (.toml): its [engine] tdc_offset_deg is the frame processed in, "
-                   "and -o writes a copy of it with the new offset")
+              help="engine description (.toml): the TDCs are sought around its [engine] tdc_offset_deg "
+                   "(so a large offset is found too), and -o writes a copy of it with the new offset")
     add_output(p, "engine description to write (.toml); without -o only the summary is printed")
     add_overwrite(p)
     p.add_argument("--step", type=float, default=0.1,
@@ -160,8 +160,8 @@ def format_tdc_summary(res, source: Path, tolerance_deg: float) -> str:
 
     cyls = sorted(res.thermodynamic.per_cylinder)
     speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
-    lines = [f"TDC offset from {source} ({speed}mode {res.mode or 'unknown'}; processed with "
-             f"tdc_offset_deg = {res.processing_offset_deg:g}):",
+    lines = [f"TDC offset from {source} ({speed}mode {res.mode or 'unknown'}; processed in the index frame, "
+             f"TDCs sought around tdc_offset_deg = {res.expected_offset_deg:g}):",
              f"  {'method':<38} {'offset deg':>10} {'std':>6} {'n':>4}  " + "  ".join(f"cyl {c:<3}" for c in cyls)]
     rows = ((res.thermodynamic, "thermodynamic loss angle"),
             (res.symmetry, "curve symmetry, heat-loss corrected"),
@@ -210,7 +210,7 @@ def run_tdc(args) -> int:
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
-    res = find_tdc_offset(args.file, calibration=cal, processing_offset_deg=float(engine.get("tdc_offset_deg", 0.0)),
+    res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=float(engine.get("tdc_offset_deg", 0.0)),
                           step_deg=args.step, geometry=geometry, min_cycles=args.min_cycles)
     print(format_tdc_summary(res, args.file, args.tolerance))
     if not res.disagreement_deg <= args.tolerance:
