@@ -396,8 +396,9 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
                        f"excluded{': ' + skipped[0] if skipped else ''})")
+    # columns: the indicated cylinders in order (a pipeline with partial indication names them)
     res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=0.0,
-                            expected_offset_deg=expected_offset_deg)
+                            expected_offset_deg=expected_offset_deg, cylinders=getattr(config, "cylinders", None))
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if skipped:
         res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
