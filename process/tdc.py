@@ -382,8 +382,7 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
     config = PipelineConfig.from_metadata(rec.metadata, calibration=calibration, step_deg=step_deg)
     if geometry is not None:
         config = dataclasses.replace(config, geometry=geometry)
-    if "tdc_offset_deg" in {f.name for f in dataclasses.fields(config)}:
-        config = dataclasses.replace(config, tdc_offset_deg=0.0)  # the index frame
+    config = dataclasses.replace(config, tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)  # the index frame
     pressure, skipped = [], []
     blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
     for d in run(blocks, config):

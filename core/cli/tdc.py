@@ -18,10 +18,6 @@ else:  # pragma: no cover
 DEFAULT_TOLERANCE_DEG = 0.2
 
 
-class EngineFileError(ValueError):
-    """An engine description cannot be read or updated; the message names the file and key."""
-
-
 def add_tdc(sub) -> None:
     p = add_command(
         sub, "tdc", run_tdc,
@@ -59,44 +55,6 @@ def add_tdc(sub) -> None:
                    help="largest accepted difference between the two methods, deg (default %(default)s)")
     p.add_argument("--min-cycles", type=int, default=10,
                    help="warn when a cylinder has fewer usable cycles (default %(default)s)")
-
-
-def read_engine_file(path: Path) -> dict:
-    """The ``[engine]`` table of an engine description (empty if it has none)."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except (OSError, ValueError) as exc:
-        raise EngineFileError(f"{path}: cannot read the engine description: {exc}") from None
-    engine = data.get("engine", {})
-    if not isinstance(engine, dict):
-        raise EngineFileError(f"{path}: [engine] must be a table")
-    off = engine.get("tdc_offset_deg", 0.0)
-    if isinstance(off, bool) or not isinstance(off, (int, float)) or not math.isfinite(off):
-        raise EngineFileError(f"{path}: engine.tdc_offset_deg must be a number of deg, got {off!r}")
-    return engine
-
-
-def _geometry(engine: dict, metadata: dict, path: Path):
-    """Geometry of the recording, with the lengths (mm) and ratios the engine file gives."""
-    from ..process.pipeline import PipelineConfig
-
-    geo = PipelineConfig.from_metadata(metadata).geometry
-    keys = {"bore_mm": "bore_m", "stroke_mm": "stroke_m", "conrod_mm": "conrod_m"}
-    changes = {m: float(engine[k]) * 1e-3 for k, m in keys.items() if k in engine}
-    if "compression_ratio" in engine:
-        changes["compression_ratio"] = float(engine["compression_ratio"])
-    if "firing_tdc_deg" in engine:
-        tdc = tuple(float(v) for v in engine["firing_tdc_deg"])
-        changes.update(firing_tdc_deg=tdc, n_cylinders=len(tdc))
-    if not changes:
-        return None
-    import dataclasses
-
-    try:
-        return dataclasses.replace(geo, **changes)
-    except ValueError as exc:
-        raise EngineFileError(f"{path}: [engine]: {exc}") from None
 
 
 _OFFSET_LINE = re.compile(r"^(\s*tdc_offset_deg\s*=\s*)([^#\n]*?)(\s*(#.*)?)$")
@@ -204,13 +162,16 @@ def run_tdc(args) -> int:
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
-    engine = read_engine_file(args.engine) if args.engine else {}
+    from ..engine import load_engine
+
+    engine = load_engine(args.engine) if args.engine else None
     rec = open_recording(args.file)
-    geometry = _geometry(engine, rec.metadata, args.engine) if engine else None
+    geometry = engine.geometry if engine is not None else None
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
-    res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=float(engine.get("tdc_offset_deg", 0.0)),
+    expected = engine.tdc_offset_deg if engine is not None else 0.0
+    res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
                           step_deg=args.step, geometry=geometry, min_cycles=args.min_cycles)
     print(format_tdc_summary(res, args.file, args.tolerance))
     if not res.disagreement_deg <= args.tolerance:
@@ -224,7 +185,7 @@ def run_tdc(args) -> int:
             text = set_tdc_offset(_minimal_engine_text(rec.metadata, args.file), res.offset_deg)
         written = tomllib.loads(text)["engine"]["tdc_offset_deg"]
         if abs(written - round(res.offset_deg, 3)) > 1e-9:  # pragma: no cover - a broken edit
-            raise EngineFileError(f"{args.output}: the offset could not be written into the engine description")
+            raise ValueError(f"{args.output}: the offset could not be written into the engine description")
         with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description") as tmp:
             Path(tmp).write_text(text)
         print(f"wrote {args.output}")
