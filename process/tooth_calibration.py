@@ -52,6 +52,9 @@ __all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_bl
 
 TOOTH_CALIBRATION_KIND = "crankpress.tooth_calibration"
 TOOTH_CALIBRATION_VERSION = 1
+#: Largest |tooth angle - nominal| a loaded table may hold, as a fraction of the pitch: real
+#: wheels are off by tenths of a degree on a 6 deg pitch; half a pitch would be another tooth.
+MAX_TOOTH_ERROR_PITCH = 0.25
 
 
 @dataclass(frozen=True)
@@ -87,14 +90,38 @@ class ToothCalibration(LearnedTable):
 
     @classmethod
     def from_json(cls, text: str, origin: str = "tooth calibration") -> ToothCalibration:
+        """A table written by :meth:`to_json`, checked before use (CalibrationError naming
+        ``origin`` and the fault): whole ``teeth`` > ``missing`` >= 0, ``teeth - missing``
+        finite, increasing tooth angles, each within :data:`MAX_TOOTH_ERROR_PITCH` of a pitch
+        of its nominal angle."""
         d = table_fields(text, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth calibration", origin)
-        d["tooth_deg"] = np.asarray(d["tooth_deg"], dtype=np.float64)
-        n = d.get("teeth", 60) - d.get("missing", 2)
-        pitch = 360.0 / d.get("teeth", 60)
-        if d["tooth_deg"].shape != (n,) or np.any(np.diff(d["tooth_deg"]) <= 0) \
-                or abs(d["tooth_deg"][0]) > pitch / 2 or d["tooth_deg"][-1] >= 360.0 - pitch:
+        teeth, missing = d.get("teeth", 60), d.get("missing", 2)
+        for name, v in (("teeth", teeth), ("missing", missing)):
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise CalibrationError(f"{origin}: {name} is {v!r}; expected a whole number")
+        if not (teeth >= 4 and 0 <= missing < teeth // 2):
+            raise CalibrationError(f"{origin}: a {teeth}-{missing} wheel cannot be right; expected e.g. 60-2 or 36-1")
+        try:
+            d["tooth_deg"] = tooth = np.asarray(d["tooth_deg"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{origin}: tooth_deg must be a list of angles (deg) ({exc!r})") from None
+        n, pitch = teeth - missing, 360.0 / teeth
+        if tooth.shape != (n,):
+            raise CalibrationError(f"{origin}: {tooth.size} tooth angles; a {teeth}-{missing} wheel has {n}")
+        if not np.all(np.isfinite(tooth)):
+            raise CalibrationError(f"{origin}: tooth_deg holds {int(np.sum(~np.isfinite(tooth)))} non-finite values")
+        if np.any(np.diff(tooth) <= 0) or abs(tooth[0]) > pitch / 2 or tooth[-1] >= 360.0 - pitch:
             raise CalibrationError(f"{origin}: need {n} increasing tooth angles within one revolution")
-        return cls(**d)
+        err = np.abs(tooth - np.arange(n) * pitch)
+        if err.max() > MAX_TOOTH_ERROR_PITCH * pitch:
+            k = int(err.argmax())
+            raise CalibrationError(f"{origin}: tooth {k} is {err[k]:.3g} deg from its nominal {k * pitch:g} deg; a "
+                                   f"table may differ by at most {MAX_TOOTH_ERROR_PITCH * pitch:g} deg "
+                                   f"({MAX_TOOTH_ERROR_PITCH:g} of the pitch): is it of another wheel?")
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise CalibrationError(f"{origin}: not a tooth calibration table ({exc})") from None
 
     @classmethod
     def load(cls, path) -> ToothCalibration:

@@ -59,3 +59,30 @@ def test_process_refuses_the_table_of_another_encoder(tmp_path, capsys):
     assert not (tmp_path / "p.mcap").exists()
     assert main(["process", str(raw), "--encoder", str(tmp_path / "right.json"), "-o", str(tmp_path / "p.mcap"),
                  "-q"]) == 0
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    (lambda d: d.update(tooth_deg=d["tooth_deg"][:-1]), "57 tooth angles; a 60-2 wheel has 58"),
+    (lambda d: d["tooth_deg"].__setitem__(7, float("nan")), "non-finite"),
+    (lambda d: d["tooth_deg"].__setitem__(20, d["tooth_deg"][20] + 2.0), "tooth 20 is 2 deg from its nominal"),
+    (lambda d: d.update(teeth="60"), "teeth is '60'"),
+    (lambda d: d.update(teeth=36, missing=1), "58 tooth angles; a 36-1 wheel has 35"),
+    (lambda d: d.pop("tooth_deg"), "tooth_deg must be a list"),
+])
+def test_tooth_tables_are_checked_before_use(change, match):
+    import json
+
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    rng = np.random.default_rng(3)
+    good = ToothCalibration.nominal(60, 2)
+    good = ToothCalibration(good.tooth_deg + rng.normal(0, 0.1, 58) * np.r_[0, np.ones(57)], 60, 2, good.method,
+                            source="learned")
+    d = json.loads(good.to_json())
+    back = ToothCalibration.from_json(json.dumps(d), "t.json")
+    np.testing.assert_array_equal(back.tooth_deg, good.tooth_deg)
+    if d.get("tooth_deg") is not None:
+        d["tooth_deg"] = list(d["tooth_deg"])
+    change(d)
+    with pytest.raises(CalibrationError, match=match):
+        ToothCalibration.from_json(json.dumps(d), "t.json")
