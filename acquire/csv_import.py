@@ -34,7 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, MappedFileSource, analog_column, build_blocks, load_map, scaling_source
+from .import_map import (
+    ImportMap,
+    MappedFileSource,
+    analog_column,
+    build_blocks,
+    load_map,
+    sampled_encoder_metadata,
+    scaling_source,
+)
 from .sampled_edges import counter_block, find_gaps, tooth_block
 from .sources import SourceError
 from .text_table import TextTable
@@ -55,7 +63,7 @@ class CsvSource(MappedFileSource):
     name = "csv"
     suffixes = (".csv", ".tsv", ".txt")
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
-    metadata_sections = ("csv",)
+    metadata_sections = ("csv", "sensors")
 
     def __init__(self, path, mapping, *, block_s: float = 0.1):
         self.path = Path(path)
@@ -159,7 +167,8 @@ class CsvSource(MappedFileSource):
         return {"csv": {"file": self.path.name, "delimiter": self.table.delimiter_name,
                         "decimal": self.table.decimal, "columns": self.table.columns,
                         "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
-                        "time_column": self.time_column, "analog": chans, "mapping": self.map.text}}
+                        "time_column": self.time_column, "analog": chans, "mapping": self.map.text},
+                "sensors": {"counters": sampled_encoder_metadata(self.map)}}
 
     def blocks(self) -> Iterator:
         streams = [self._whole_column_blocks(), self._main_stream()]

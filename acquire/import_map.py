@@ -64,7 +64,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
-           "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS"]
+           "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "operating_point")
@@ -513,6 +513,17 @@ def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacem
     trains = tuple(PlacedTrain(role, g[1], g[2], g[3], g[4].astype(np.uint32), placed[role])
                    for role, g in got.items())
     return CounterPlacement(trains, meta)
+
+
+def sampled_encoder_metadata(m: ImportMap) -> dict:
+    """``sensors.counters`` of encoder trains taken from sampled signals or edge lists: their
+    ticks count from the file's first sample (t = 0, the ADC's sample 0), so the trigger is
+    at tick 0 whichever train's first edge comes first. Empty when there are none (or real
+    counters are mapped: :func:`counters_metadata` says where their trigger lies)."""
+    tables = [*m.sampled.values(), *m.edges.values()]
+    if m.counters or not any(t.get("kind", "teeth") == "encoder" for t in tables):
+        return {}
+    return {"trigger_ticks": 0, "note": "sampled encoder signals: ticks count from the file's first sample"}
 
 
 def counters_metadata(m: ImportMap, read, *, origin: str = "file") -> dict:

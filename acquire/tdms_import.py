@@ -21,7 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .import_map import ImportMap, MappedFileSource, build_blocks, counters_metadata, load_map
+from .import_map import (
+    ImportMap,
+    MappedFileSource,
+    build_blocks,
+    counters_metadata,
+    load_map,
+    sampled_encoder_metadata,
+)
 from .sources import SourceError
 
 __all__ = ["TdmsSource", "daqmx_scaling"]
@@ -185,7 +192,8 @@ class TdmsSource(MappedFileSource):
     def metadata(self) -> dict:
         props = {k: _jsonable(v) for k, v in self._file.properties.items()}
         scaling = self._scaling_metadata()
-        sensors = {"counters": counters_metadata(self.map, self._read, origin=str(self.path)),
+        sensors = {"counters": (counters_metadata(self.map, self._read, origin=str(self.path))
+                                or sampled_encoder_metadata(self.map)),
                    "adc": {r: {**t, **scaling.get(r, {})} for r, t in self.map.analog_channels.items()},
                    "sampled": {r: dict(t) for r, t in self.map.sampled.items()}}
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},

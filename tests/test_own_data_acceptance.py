@@ -179,9 +179,12 @@ def _square(t, rising, width_s, tau_s):
     """A 0-5 V pulse train rising at ``rising`` (s), ``width_s`` long, with edges of time constant ``tau_s``."""
     k = np.clip(np.searchsorted(rising, t) - 1, 0, rising.size - 1)
     v = np.zeros_like(t)
+    t = np.asarray(t)
     for kk in (k, np.minimum(k + 1, rising.size - 1)):
         r = rising[kk]
-        v = np.maximum(v, 1.0 / (1.0 + np.exp(-(t - r) / tau_s)) / (1.0 + np.exp((t - r - width_s[kk]) / tau_s)))
+        up = np.clip((t - r) / tau_s, -50.0, 50.0)
+        down = np.clip((t - r - width_s[kk]) / tau_s, -50.0, 50.0)
+        v = np.maximum(v, 1.0 / (1.0 + np.exp(-up)) / (1.0 + np.exp(down)))
     return 5.0 * v
 
 

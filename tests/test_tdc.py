@@ -130,7 +130,8 @@ def motored(tmp_path_factory):
 def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
     d, cases = motored
     # case c goes through a user's engine description: its other lines and comments survive
-    user = ("# my engine\n[engine]\nname = \"test engine\"   # three cylinders\nbore_mm = 71.9\n"
+    user = ("# my engine\n[engine]\nname = \"test engine\"   # three cylinders\nbore_mm = 71.9\nstroke_mm = 82.0\n"
+            "conrod_mm = 137.5\ncompression_ratio = 10.5\n"
             "tdc_offset_deg = 0.0   # to be measured\n\n[operating_point]\nspeed_rpm = 1000.0\n")
     (d / "user.toml").write_text(user)
     for name, (phi, _rpm, _over) in cases.items():
