@@ -1,4 +1,5 @@
-"""Every `crankpress ...` command in the README and docs/tutorial.md runs as written.
+"""Every `crankpress ...` command in the README, docs/tutorial.md and the walk-through of
+docs/importing.md runs as written.
 
 The commands are taken from the documents' ``sh`` code blocks and run in order in a
 fresh working folder (``make demo`` / ``make test`` are what .ci/run runs). Input files
@@ -70,3 +71,25 @@ def test_documented_commands_run(tmp_path, doc):
     for cmd in cmds:
         out = run(cmd, tmp_path)
         assert out.returncode == 0, f"{doc}: `{cmd}` failed:\n{out.stdout[-1500:]}\n{out.stderr[-3000:]}"
+
+
+def test_importing_walkthrough_runs(tmp_path):
+    """docs/importing.md's walk-through: its mappings (written from the document itself) and
+    commands, on stand-ins for the four recordings made from the simulator."""
+    from own_data_files import BED3_INDEX_DEG, make_walkthrough_files
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    cmds = commands(ROOT / "docs" / "importing.md")
+    assert len(cmds) >= 9
+    make_walkthrough_files(tmp_path / "recordings")
+    for cmd in cmds:
+        out = run(cmd, tmp_path)
+        assert out.returncode == 0, f"docs/importing.md: `{cmd}` failed:\n{out.stdout[-1500:]}\n{out.stderr[-3000:]}"
+        if cmd.startswith("crankpress process recordings/bed3.mcap -o"):
+            assert "no engine description" not in out.stderr
+    found = tomllib.loads((tmp_path / "recordings" / "bed3_engine_tdc.toml").read_text())["engine"]["tdc_offset_deg"]
+    assert abs(found - BED3_INDEX_DEG) < 0.1, found
