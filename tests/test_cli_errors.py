@@ -125,11 +125,11 @@ def test_evaluate_without_baselines_says_so(tmp_path, files, capsys):
     capsys.readouterr()
 
 
-def test_step_zero_is_refused(files, tmp_path, capsys):
-    for step in ("0", "-1", "nan"):
+def test_step_the_grid_cannot_take_is_refused(files, tmp_path, capsys):
+    for step in ("0", "-1", "nan", "0.7", "0.25", "7", "500"):  # > 0, on the 0.1 deg fine grid, dividing 360
         assert main(["process", str(files / "run.mcap"), "--step", step, "-o", str(tmp_path / "o.mcap"), "-q"]) == 2
         err = capsys.readouterr().err
-        assert err.strip().splitlines() == [err.strip()] and "--step must be > 0 deg" in err, err
+        assert err.strip().splitlines() == [err.strip()] and "--step must be a whole multiple" in err, err
     assert not (tmp_path / "o.mcap").exists()
 
 

@@ -121,8 +121,12 @@ def run_process(args) -> int:
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise ValueError(f"--step must be > 0 deg (got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
+    step = args.step
+    tenths = step * 10.0 if math.isfinite(step) else math.nan
+    if not (step > 0 and abs(tenths - round(tenths)) < 1e-9 and abs(3600.0 / round(tenths) % 1.0) < 1e-9
+            and step <= 10.0):
+        raise ValueError(f"--step must be a whole multiple of the 0.1 deg fine grid that divides 360, at most 10 deg "
+                         f"(got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
                  overwrite=args.overwrite, what="a recording")
