@@ -258,3 +258,14 @@ def test_spawn_binds_loopback_only(monkeypatch):
     assert not v.enabled and "exited at start" in v.errors[0]
     cmd = seen["cmd"]
     assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+
+
+def test_partial_indication_columns_are_logged_as_their_cylinders():
+    """With cylinders 1 and 3 indicated, the two columns of CylinderPressure are cylinder 1 and 3."""
+    rec = rr.RecordingStream("crankpress-test")
+    rec.memory_recording()
+    log = BlockLogger(rec, cylinders=(1, 3), batch_s=0.0)
+    log(B.CylinderPressure(0, -360.0, 1.0, np.ones((721, 2), np.float32), 0.0))
+    log.flush()
+    paths = {p for p in log.style.done if p.startswith("/pressure/cyl")}
+    assert paths == {P.cylinder_pressure(1), P.cylinder_pressure(3)}

@@ -131,6 +131,10 @@ class BlockLogger:
         0 sends every block at once.
     raw_kinematics : bool
         Also log the unfiltered speed and acceleration (``*_raw``).
+    cylinders : sequence of int, optional
+        The engine cylinder (1-based) of each column of ``CylinderPressure`` (a processed
+        file's ``provenance.indicated_cylinders``: with partial indication not 1..n);
+        None = 1..n.
     compact : bool
         Log the angle-grid series (kinematics, pressures) on ``crank_angle`` only, not
         also on ``time`` / ``cycle``; of the pressures only the merged trace, of the per-cycle
@@ -154,10 +158,11 @@ class BlockLogger:
 
     def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,
                  trigger_angle_deg: float = 0.0, batch_s: float = 0.5, raw_kinematics: bool = True,
-                 compact: bool = False):
+                 compact: bool = False, cylinders=None):
         if adc_stride < 1:
             raise ValueError(f"adc_stride must be >= 1, got {adc_stride}")
         self.rec = rec
+        self.cylinders = tuple(int(c) for c in cylinders) if cylinders else None
         self.include_truth = include_truth
         self.adc_stride = int(adc_stride)
         self.trigger_angle_deg = float(trigger_angle_deg)
@@ -282,8 +287,9 @@ class BlockLogger:
         if keep is not None:
             p = p[keep]
         cycle = None if self.compact else np.full(len(angle), b.cycle, dtype=np.int64)
-        for c in range(p.shape[1]):
-            self._send(P.cylinder_pressure(c + 1), p[:, c], crank_angle=angle, cycle=cycle)
+        names = self.cylinders if self.cylinders and len(self.cylinders) == p.shape[1] else range(1, p.shape[1] + 1)
+        for c, cyl in enumerate(names):
+            self._send(P.cylinder_pressure(cyl), p[:, c], crank_angle=angle, cycle=cycle)
 
     def _merged(self, b: B.MergedPressure) -> None:
         p = np.asarray(b.pressure_bar)

@@ -197,8 +197,10 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
     bp = build_blueprint(model=model is not None, training=False, raw=True)
     viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
     with viewer:
+        indicated = (config.cylinders if run_pipeline and config is not None else
+                     recording.metadata.get("provenance", {}).get("indicated_cylinders"))
         listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
-                                                         trigger_angle_deg=trigger_deg))
+                                                         trigger_angle_deg=trigger_deg, cylinders=indicated))
         viewer.call(log_provenance, provenance_markdown(recording.metadata, source=str(path), extra=extra))
         blocks = _tee((b for _, _, b in recording.iter_messages(wanted)), listen, summary)
         if run_pipeline:  # each raw block is logged as the pipeline takes it, each derived one as it is made
