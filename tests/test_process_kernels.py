@@ -237,7 +237,7 @@ def test_merge_owner_matches_numpy():
         tdc = np.array([0.0, 240.0, 480.0])
         p_cyl = rng.standard_normal((theta.shape[0], 3))
         owner, p = np.empty(theta.shape[0], np.int64), np.empty(theta.shape[0])
-        _merge_owner(theta, 720.0 * k, tdc, 120.0, p_cyl, owner, p)
+        _merge_owner(theta, 720.0 * k, tdc, p_cyl, owner, p)  # nearest firing TDC = the 240 deg windows
         ro, rp = merge_owner_reference(theta, 720.0 * k, tdc, 120.0, p_cyl)
         np.testing.assert_array_equal(owner, ro)
         np.testing.assert_array_equal(p, rp)
@@ -246,7 +246,7 @@ def test_merge_owner_matches_numpy():
     theta = 720.0 * np.arange(3)[:, None] - 120.0 + np.arange(720)[None, :]
     p_cyl = rng.standard_normal((3, 720, 3))
     owner, p = np.empty((3, 720), np.int64), np.empty((3, 720))
-    _merge_owner_rows(theta, 720.0 * np.arange(3.0), np.array([0.0, 240.0, 480.0]), 120.0, p_cyl, owner, p)
+    _merge_owner_rows(theta, 720.0 * np.arange(3.0), np.array([0.0, 240.0, 480.0]), p_cyl, owner, p)
     for w in range(3):
         ro, rp = merge_owner_reference(theta[w], 720.0 * w, np.array([0.0, 240.0, 480.0]), 120.0, p_cyl[w])
         np.testing.assert_array_equal(owner[w], ro)

@@ -525,7 +525,12 @@ def run_info(args) -> int:
 
 def _analog_lines(rec) -> list:
     """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
-    block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+    from ..recording.reader import RecordingError
+
+    try:  # the first analogue block (info --quick on a damaged file: the summary's word is all there is)
+        block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+    except RecordingError as exc:
+        return [f"  (the first analogue block cannot be read: {exc})"]
     if block is None:
         return ["  (no analogue block)"]
     md = rec.metadata
