@@ -138,6 +138,10 @@ def _check_keys(where, table, allowed):
     if unknown:
         raise SourceError(f"mapping: unknown key(s) {', '.join(unknown)} in [{where}]; "
                           f"allowed: {', '.join(sorted(allowed))}")
+    for key in ("group", "channel", "column", "file", "unit", "sensor", "kind"):
+        if key in table and not isinstance(table[key], str):
+            raise SourceError(f"mapping: [{where}] {key} = {table[key]!r} must be a string "
+                              f"(e.g. {key} = \"...\" in quotes)")
 
 
 def load_map(path) -> ImportMap:
