@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .model.evaluate import cycle_errors, summarise
+from .model.multi import concat_cycle_sets, grid_scaling, interleaved_blocks
 from .model.workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
@@ -155,19 +156,6 @@ def prepare_recordings(s: StudySettings, progress=None) -> dict:
     return out
 
 
-def concat_cycle_sets(sets):
-    """One CycleSet holding the cycles of several (metadata of the first)."""
-    from .process.dataset import CycleSet
-
-    def cat(name):
-        return np.concatenate([getattr(c, name) for c in sets])
-
-    metrics = {k: np.concatenate([c.metrics[k] for c in sets]) for k in sets[0].metrics}
-    times = None if any(c.time_s is None for c in sets) else cat("time_s")
-    return CycleSet(cat("cycles"), cat("theta_deg"), cat("omega_rad_s"), cat("alpha_rad_s2"), cat("merged_bar"),
-                    cat("pressure_bar"), metrics, (), dict(sets[0].metadata), times)
-
-
 # ---------------------------------------------------------------- jobs
 #: Single-point rows: key -> (label, inputs, hidden neurons or None for the study's default).
 ROWS = {
@@ -221,30 +209,6 @@ def _configs(s: StudySettings, inputs, hidden, seed, theta0):
     return narx, ragd
 
 
-def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
-    """Scaling of the multi-condition model: zero mean / unit std, except the velocity.
-
-    Pooled over a grid of speeds, the velocity's standard deviation is the spread of the
-    operating speeds itself (1000 and 2000 rpm: 52 rad/s, against a ripple of 1-4 rad/s),
-    so unit-std scaling puts the trained speeds at -1 and +1 on each of its delay taps
-    and the hidden units switch between them just where the unseen speeds lie. ``"mean"``
-    scales it by the mean speed instead, ``(omega - mean) / mean`` (per unit: +-1/3 for
-    1000 and 2000 rpm), which keeps the speed dependence in the near-linear range of the
-    logistic; ``"std"`` is the plain :meth:`Scaling.fit`.
-    """
-    from .model.narx import Scaling
-
-    sc = Scaling.fit(u_train, d_train)
-    if how == "std" or "omega" not in inputs:
-        return sc
-    if how != "mean":
-        raise ValueError(f"grid_velocity_scale must be 'mean' or 'std', got {how!r}")
-    col = list(inputs).index("omega")
-    scale = np.array(sc.input_scale, dtype=np.float64)
-    scale[col] = abs(float(sc.input_offset[col])) or scale[col]
-    return replace(sc, input_scale=scale)
-
-
 def _physical_on_alpha(cs_train, split, cs_test, index):
     """The physical inverse fitted on the processed acceleration (for rows without it)."""
     from .model.baselines import PhysicalInverse
@@ -293,13 +257,11 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
             if per + nv >= len(c):
                 raise ValueError(f"{len(c)} cycles at {rpm:g}/{nm:g} cannot hold {per}+{nv} training/validation cycles")
             sets.append(c)
-            train.append([offset + np.arange(b * blk, min((b + 1) * blk, per)) for b in range(math.ceil(per / blk))])
+            train.append(offset + np.arange(per))
             val.append(offset + np.arange(per, per + nv))
             offset += len(c)
-        # interleave the blocks: point A block 1, point B block 1, ..., point A block 2, ...
-        order = [blocks[b] for b in range(max(map(len, train))) for blocks in train if b < len(blocks)]
         cs = concat_cycle_sets(sets)
-        split = Split(np.concatenate(order), np.concatenate(val), np.zeros(0, dtype=int))
+        split = Split(interleaved_blocks(train, blk), np.concatenate(val), np.zeros(0, dtype=int))
         home = None
         scaling = grid_scaling(input_arrays(cs, inputs)[split.train], cs.merged_bar[split.train], inputs,
                                s.grid_velocity_scale)

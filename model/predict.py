@@ -15,6 +15,27 @@ from .workflow import cycle_theta0_deg, input_arrays, load_bundle
 
 PREDICTED_MERGED_TOPIC = "/model/merged"
 PREDICTED_CYCLES_TOPIC = "/model/cycles"
+#: Topic and kind of the Marker of a cycle outside the model's validity range.
+EVENTS_TOPIC = "/events"
+OUTSIDE_KIND = "outside_validity"
+
+
+def outside_markers(bundle, cs):
+    """A Marker per cycle of ``cs`` outside the model's validity range
+    (:func:`crankpress.model.multi.outside_range`), and the reasons.
+
+    ``kind`` :data:`OUTSIDE_KIND`, ``topic`` ``/model/cycles``, ``extra``: ``cycle`` (the
+    engine cycle number) and ``speed_rpm`` (its mean speed), both as text.
+    """
+    from .multi import cycle_speed_rpm, outside_range, validity_of
+
+    flags, reasons = outside_range(validity_of(bundle), cs)
+    rpm = cycle_speed_rpm(cs)
+    detail = "; ".join(reasons)
+    markers = [B.Marker(float(cs.time_s[i]) if cs.time_s is not None else 0.0, OUTSIDE_KIND, detail,
+                        PREDICTED_CYCLES_TOPIC, {"cycle": str(int(cs.cycles[i])), "speed_rpm": f"{rpm[i]:.1f}"})
+               for i in np.flatnonzero(flags)]
+    return markers, reasons
 
 
 def predicted_blocks(bundle, cs, method: str = "RAGD"):
@@ -38,8 +59,13 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
                 nan, nan, nan, nan, nan, nan, t0, method)
 
 
-def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None) -> int:
+def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None,
+                      warn=None) -> int:
     """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
+
+    Cycles outside the model's validity range get a Marker on ``/events``
+    (:func:`outside_markers`), counted in the ``prediction`` metadata as
+    ``outside_validity_cycles``; ``warn(text)`` is called with each reason.
 
     ``engine`` = ``(EngineDescription, provenance note)`` overrides the recording's engine
     (e.g. an ``--engine`` file); the output stores the engine used and the note.
@@ -59,21 +85,35 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
                           "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),
                           "crankpress": __version__}
+    markers, reasons = outside_markers(bundle, cs)
+    for r in reasons:
+        if warn is not None:
+            warn(r)
+    meta["prediction"]["outside_validity_cycles"] = len(markers)
+    by_cycle = {int(m.extra["cycle"]): m for m in markers}
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
         for topic, block in predicted_blocks(bundle, cs):
+            if topic == PREDICTED_MERGED_TOPIC and block.cycle in by_cycle:
+                rec.write(by_cycle[block.cycle], EVENTS_TOPIC)
             rec.write(block, topic)
     return len(cs)
 
 
-def reconstruct(model_path, derived_blocks, method: str = "RAGD") -> dict:
+def reconstruct(model_path, derived_blocks, method: str = "RAGD", warn=None) -> dict:
     """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for derived blocks.
 
-    Per-cycle errors are the mean over the cylinders of that cycle.
+    Per-cycle errors are the mean over the cylinders of that cycle. ``warn(text)`` is
+    called with each reason the cycles lie outside the model's validity range.
     """
     from ..process.dataset import cycle_set
+    from .multi import outside_range, validity_of
 
     bundle = load_bundle(model_path)
-    return reconstruction_arrays(bundle, cycle_set(derived_blocks), method)
+    cs = cycle_set(derived_blocks)
+    for r in outside_range(validity_of(bundle), cs)[1]:
+        if warn is not None:
+            warn(r)
+    return reconstruction_arrays(bundle, cs, method)
 
 
 def reconstruction_arrays(bundle, cs, method: str = "RAGD", index=None) -> dict:

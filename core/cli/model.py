@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..model.workflow import INPUTS
 from .engine import add_engine_option, engine_override, resolve_for
-from .options import add_command, add_input, add_output, add_quiet, add_write_options
+from .options import add_command, add_input, add_inputs, add_output, add_quiet, add_write_options
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
               "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
@@ -35,7 +35,7 @@ def add_train(sub) -> None:
 
     p = add_command(
         sub, "train", run_train,
-        help="train the NARX network by RAGD (and the baselines) on a processed recording",
+        help="train the NARX network by RAGD (and the baselines) on one or more processed recordings",
         description=(
             "Train the NARX network that reconstructs the merged cylinder pressure from crank "
             "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
@@ -43,17 +43,26 @@ def add_train(sub) -> None:
             "epoch, the next --val-cycles choose the best epoch (closed loop), and the remaining, "
             "unseen cycles score the model beside three baselines: teacher-forced training of "
             "the same network, the physical inverse of the torque equation and the training "
-            "set's average cycle. Writes MODEL.json/.npz (+ baselines and curves), plain data."
+            "set's average cycle. Several recordings (operating points) are each split so, their "
+            "training blocks interleaved and the velocity scaled by the mean speed. Writes "
+            "MODEL.json/.npz (+ baselines and curves), plain data, with the trained speed and load range."
         ),
         epilog=(
             "examples:\n"
             "  crankpress train recordings/nominal_processed.mcap -o models/va\n"
             "  crankpress train recordings/nominal_processed.mcap --schedule repeat --train-cycles 10 -o models/paper\n"
-            "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8"
+            "  crankpress train recordings/nominal_processed.mcap --inputs alpha_synth --hidden 8 -o models/s8\n"
+            "  crankpress train rec/p1000_10.mcap rec/p1000_20.mcap rec/p1600_10.mcap rec/p1600_20.mcap -o models/map\n"
+            "  crankpress train 'rec/p*_processed.mcap' --holdout-point rec/p1300_15_processed.mcap -o models/map"
         ),
     )
-    add_input(p, "file", expects="a processed .mcap recording", help="processed recording (from `crankpress process`)")
+    add_inputs(p, "files", expects="a processed .mcap recording",
+               help="processed recordings (from `crankpress process`), each one operating point; several "
+                    "files or a quoted glob pattern train one model across them")
     add_output(p, "model stem (writes STEM.json, STEM.npz, ...)", required=True)
+    p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
+                   help="with three or more recordings: one of them that is not trained on; its first "
+                        "--val-cycles cycles join the validation cycles that choose the epoch (default: none)")
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure); default alpha,omega")
@@ -104,41 +113,133 @@ def _progress_bar(total: int, quiet: bool):
     return progress
 
 
+def _holdout_index(args, files) -> int | None:
+    if args.holdout_point is None:
+        return None
+    if len(files) < 3:
+        raise ValueError(f"--holdout-point {args.holdout_point}: needs three or more recordings (at least two to "
+                         f"train on), got {len(files)}")
+    same = [i for i, f in enumerate(files) if f.resolve() == args.holdout_point.resolve()]
+    if not same:
+        raise ValueError(f"--holdout-point {args.holdout_point}: not one of the recordings given "
+                         f"({', '.join(str(f) for f in files)}); name one of them")
+    return same[0]
+
+
+def _same_engine(sets, files) -> None:
+    first = sets[0].engine.to_metadata()
+    for cs, f in zip(sets[1:], files[1:], strict=True):
+        if cs.engine.to_metadata() != first:
+            raise ValueError(f"{f}: its engine description differs from that of {files[0]}; one model is trained on "
+                             "one engine: give the same engine to every recording (--engine FILE)")
+
+
+def _recording_provenance(path, cs) -> dict:
+    return {"recording": path.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
+            "test_point": cs.metadata.get("test_point", {})}
+
+
 def run_train(args) -> int:
-    from ..model.evaluate import format_table
     from ..model.io import bundle_paths
+    from ..model.multi import VALIDITY_KEY, evaluate_points, multi_split, validity_range
     from ..model.narx import NarxConfig
     from ..model.ragd import RagdConfig
-    from ..model.workflow import INPUTS, Split, cycle_theta0_deg, evaluate, save_bundle, train_bundle
+    from ..model.workflow import INPUTS, Split, cycle_theta0_deg, save_bundle, train_bundle
     from ..process.dataset import load_cycles
     from ..recording.output import check_output
 
+    files = list(args.files)
+    if len({f.resolve() for f in files}) != len(files):
+        raise ValueError(f"a recording is given twice ({', '.join(map(str, files))}); give each operating point once")
+    holdout = _holdout_index(args, files)
     for path in bundle_paths(args.output):
         try:
-            check_output(path, inputs=(args.file,), what="a model")
+            check_output(path, inputs=tuple(files), what="a model")
         except FileExistsError:
             raise FileExistsError(f"{path} exists; choose another -o stem") from None
-    cs = cycles_with_engine(args, load_cycles(args.file))
-    split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
+    sets = [cycles_with_engine(args, load_cycles(f)) for f in files]
     narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
                       n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
-    block = args.train_cycles if args.schedule == "repeat" else args.block_cycles
+    if len(files) == 1:  # one operating point: the single-recording protocol, unchanged
+        cs, path_in = sets[0], files[0]
+        split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
+        parts, scaling = [split], None
+        block = args.train_cycles if args.schedule == "repeat" else args.block_cycles
+        prov = _recording_provenance(path_in, cs)
+        print(f"{path_in}: {len(cs)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
+              f"testing on {len(split.test)} unseen cycles; inputs {', '.join(args.inputs)}")
+    else:
+        from ..model.multi import grid_scaling
+        from ..model.workflow import input_arrays
+
+        _same_engine(sets, files)
+        ms = multi_split(sets, n_train=args.train_cycles, n_val=args.val_cycles, gap=args.gap,
+                         block_cycles=args.block_cycles, holdout=holdout, names=[str(f) for f in files])
+        cs, split, parts = ms.cycles, ms.split, ms.parts
+        scaling = grid_scaling(input_arrays(cs, args.inputs)[split.train], cs.merged_bar[split.train], args.inputs)
+        block = len(split.train) if args.schedule == "repeat" else args.block_cycles
+        recs = []
+        for i, (f, c, part) in enumerate(zip(files, sets, parts, strict=True)):
+            recs.append({**_recording_provenance(f, c), "role": "holdout" if i == holdout else "train",
+                         **{f"{k}_cycles": [int(n) for n in c.cycles[getattr(part, k)]]
+                            for k in ("train", "val", "test")}})
+            role = "held out: validation" if i == holdout else f"training on {len(part.train)}, validating on"
+            print(f"{f} ({test_point_text(c)}): {len(c)} cycles; {role} {len(part.val)}, "
+                  f"testing on {len(part.test)} unseen cycles")
+        prov = {"recording": ", ".join(f.name for f in files), "recordings": recs,
+                "holdout_point": None if holdout is None else files[holdout].name}
+        print(f"{len(files)} operating points: training on {len(split.train)} cycles in interleaved blocks, "
+              f"validating on {len(split.val)}; inputs {', '.join(args.inputs)}; velocity scaled by the mean speed")
     ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule,
                       mu_v=args.mu, mu_w=args.mu, seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
-    prov = {"recording": args.file.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
-            "test_point": cs.metadata.get("test_point", {})}
-    print(f"{args.file}: {len(cs)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
-          f"testing on {len(split.test)} unseen cycles; inputs {', '.join(args.inputs)}")
+    prov[VALIDITY_KEY] = validity_range(sets, [p.train for p in parts], sets[0].engine)
     bundle = train_bundle(cs, args.inputs, split, narx=narx, ragd=ragd, baselines=not args.no_baselines,
-                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov)
-    path = save_bundle(args.output, bundle, sources=(args.file,), overwrite=False)
-    summaries, _ = evaluate(bundle, cs, split.test)
-    show_training(args, bundle, cs, split.test, path.stem)
-    print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs})")
-    print(f"unseen cycles ({len(split.test)}):")
-    print(format_table(summaries, "text"))
+                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov, scaling=scaling)
+    if len(files) > 1:  # the per-recording cycle lists are in "recordings"
+        for k in ("train_cycles", "val_cycles", "test_cycles"):
+            bundle.provenance.pop(k)
+    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=False)
+    show_training(args, bundle, sets[0], parts[0].test, path.stem)
+    print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs}); "
+          f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
+    per_point, pooled = evaluate_points(bundle, sets, [p.test for p in parts])
+    print_point_tables(files, sets, [len(p.test) for p in parts], "unseen", per_point, pooled, "text")
     print(PAPER_NOTE)
     return 0
+
+
+def validity_text(validity) -> str:
+    """``trained at 1000-1600 rpm, 10-20 Nm``."""
+    lo, hi = validity["speed_rpm"]
+    load = validity.get("load_nm")
+    return f"trained at {lo:.0f}-{hi:.0f} rpm, " + ("load unknown" if not load else f"{load[0]:g}-{load[1]:g} Nm")
+
+
+def print_point_tables(files, sets, counts, which, per_point, pooled, fmt, head: str = "") -> None:
+    """A table per recording (its operating point and scored cycle count), then the pooled one."""
+    from ..model.evaluate import format_table
+
+    for i, (f, cs, n, summ) in enumerate(zip(files, sets, counts, per_point, strict=True)):
+        label = which if isinstance(which, str) else which[i]
+        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {n} {label} cycles")
+        print(format_table(summ, fmt))
+    if len(files) > 1:
+        if pooled is None:
+            print("pooled: not shown (the recordings indicate different cylinders)")
+        else:
+            print(f"pooled over {len(files)} recordings: {sum(counts)} cycles")
+            print(format_table(pooled, fmt))
+
+
+def warn_outside(bundle, cs, name, *, file=None):
+    """Print on stderr why cycles of ``cs`` lie outside the model's validity range; returns the flags."""
+    from ..model.multi import outside_range, validity_of
+
+    flags, reasons = outside_range(validity_of(bundle), cs)
+    for r in reasons:
+        print(f"warning: {name}: {r}; the model was {validity_text(validity_of(bundle))} and may be far off "
+              "there", file=file or sys.stderr)
+    return flags
 
 
 def cycles_with_engine(args, cs):
@@ -194,40 +295,50 @@ def add_evaluate(sub) -> None:
             "Pmax over cycles. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
-        epilog="example:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap",
+        epilog=("examples:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap\n"
+                "  crankpress evaluate models/map.json rec/p1300_15.mcap rec/p1000_10.mcap"),
     )
     add_input(p, "model", expects="a model .json", help="model JSON (from `crankpress train`)")
-    add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
+    add_inputs(p, "files", expects="a processed .mcap recording",
+               help="processed recordings (or a quoted glob pattern): a table per recording, then the pooled one")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
     add_engine_option(p, "the processed recording's engine")
 
 
 def scored_index(bundle, cs):
-    """Indices of the cycles to score: all, or only unseen ones on the training recording."""
+    """Indices of the cycles to score: all, or only unseen ones on a training recording
+    (for a model of several recordings: the cycles of that recording it neither trained nor
+    validated on)."""
     import numpy as np
 
     prov = bundle.provenance
-    same = prov.get("recording_source_sha256") and prov.get("recording_source_sha256") == \
-        cs.metadata.get("provenance", {}).get("source_sha256")
-    if not same:
+    sha = cs.metadata.get("provenance", {}).get("source_sha256")
+    entries = prov.get("recordings") or [prov]
+    entry = next((e for e in entries if sha and e.get("recording_source_sha256") == sha), None)
+    if entry is None:
         return np.arange(len(cs)), "all"
-    seen = set(prov.get("train_cycles", [])) | set(prov.get("val_cycles", []))
-    return np.array([i for i, c in enumerate(cs.cycles) if int(c) not in seen]), "unseen"
+    seen = set(entry.get("train_cycles", [])) | set(entry.get("val_cycles", []))
+    return np.array([i for i, c in enumerate(cs.cycles) if int(c) not in seen], dtype=int), "unseen"
 
 
 def run_evaluate(args) -> int:
-    from ..model.evaluate import format_table
-    from ..model.workflow import evaluate, load_bundle
+    from ..model.multi import evaluate_points
+    from ..model.workflow import load_bundle
     from ..process.dataset import load_cycles
 
     bundle = load_bundle(args.model)
-    cs = cycles_with_engine(args, load_cycles(args.file))
-    index, which = scored_index(bundle, cs)
-    summaries, _ = evaluate(bundle, cs, index)
-    print(f"{args.model.name} on {args.file.name} ({test_point_text(cs)}): {len(index)} {which} cycles")
-    print(format_table(summaries, "markdown" if args.markdown else "text"))
+    sets = [cycles_with_engine(args, load_cycles(f)) for f in args.files]
+    scored = [scored_index(bundle, cs) for cs in sets]
+    for f, cs in zip(args.files, sets, strict=True):
+        warn_outside(bundle, cs, f.name)
+    per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
+    print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
+                       pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ")
     print(PAPER_NOTE)
     return 0
+
+
+PREDICT_SUFFIX = "_pred"
 
 
 def add_predict(sub) -> None:
@@ -235,20 +346,41 @@ def add_predict(sub) -> None:
         sub, "predict", run_predict,
         help="write the reconstructed pressure and its cycle metrics into a derived MCAP",
         description=(
-            "Run a trained model closed loop over a processed recording and write a new MCAP "
-            "with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
-            "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones."
+            "Run a trained model closed loop over processed recordings and write, per recording, a new "
+            "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
+            "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones. With one "
+            "recording -o is the output file; with several (or a quoted glob pattern) -o is a folder "
+            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap. A cycle outside the model's "
+            "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
+            "and a warning on stderr."
         ),
-        epilog=("example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
-                "-o recordings/nominal_pred.mcap"),
+        epilog=("examples:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
+                "-o recordings/nominal_pred.mcap\n"
+                "  crankpress predict models/map.json rec/p1300_15.mcap rec/p1700_15.mcap -o rec/pred"),
     )
     add_input(p, "model", expects="a model .json", help="model JSON")
-    add_input(p, "file", expects="a processed .mcap recording", help="processed recording")
-    add_write_options(p, "output MCAP", required=True, quiet=False)
+    add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
+    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
+                      quiet=False)
     add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
+
+
+def predict_outputs(files, output: Path) -> list:
+    """Output path of every input: ``output`` itself for one recording (unless it is a folder),
+    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; two inputs of one stem are refused."""
+    files = list(files)
+    if len(files) == 1 and not output.is_dir():
+        return [output]
+    if output.exists() and not output.is_dir():
+        raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder")
+    outs = [output / f"{f.stem}{PREDICT_SUFFIX}.mcap" for f in files]
+    if len(set(outs)) != len(outs):
+        raise ValueError(f"-o {output}: two recordings share a file name ({', '.join(map(str, files))}); predict "
+                         "them into different folders")
+    return outs
 
 
 def run_predict(args) -> int:
@@ -256,18 +388,23 @@ def run_predict(args) -> int:
     from ..process.dataset import load_cycles
     from .viewer import open_job_viewer
 
-    desc, note = resolve_for(load_cycles(args.file).metadata, engine_override(args))
-    n = write_predictions(args.model, args.file, args.output, overwrite=args.overwrite, engine=(desc, note))
-    viewer = open_job_viewer(args, args.output.name, model=True)
+    outs = predict_outputs(args.files, args.output)
+    if len(outs) > 1 or outs[0].parent != args.output.parent:
+        args.output.mkdir(parents=True, exist_ok=True)
+    for f, out in zip(args.files, outs, strict=True):
+        desc, note = resolve_for(load_cycles(f).metadata, engine_override(args))
+        n = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
+                              warn=lambda r, f=f: print(f"warning: {f.name}: {r}; those cycles are flagged "
+                                                        "(outside_validity markers on /events)", file=sys.stderr))
+        print(f"wrote {out}: reconstructed pressure of {n} cycles")
+    viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:
         from ..model.predict import reconstruction_arrays
         from ..model.workflow import load_bundle
-        from ..process.dataset import load_cycles
         from ..viz.log_model import log_reconstruction
 
-        viewer.call(log_reconstruction, **reconstruction_arrays(load_bundle(args.model), load_cycles(args.file)))
+        viewer.call(log_reconstruction, **reconstruction_arrays(load_bundle(args.model), load_cycles(args.files[0])))
         viewer.close()
-    print(f"wrote {args.output}: reconstructed pressure of {n} cycles")
     return 0
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_command", "add_input", "add_output", "add_overwrite", "add_quiet", "add_write_options",
+__all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "add_quiet", "add_write_options",
            "check_inputs"]
 
 
@@ -59,10 +59,38 @@ def add_input(parser, *flags, expects: str, **kwargs):
     return action
 
 
+GLOB_CHARS = "*?["
+
+
+class _ExpandGlobs(argparse.Action):
+    """Paths of a ``nargs="+"`` input; an argument that names no file but holds ``* ? [`` is
+    a pattern (a quoted glob, which the shell did not expand), replaced by the files it
+    matches, sorted; a pattern that matches nothing is kept for :func:`check_inputs` to name."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import glob
+
+        paths = []
+        for v in values:
+            matches = sorted(glob.glob(v)) if any(c in v for c in GLOB_CHARS) and not Path(v).exists() else []
+            paths.extend(Path(m) for m in matches or [v])
+        setattr(namespace, self.dest, paths)
+
+
+def add_inputs(parser, *flags, expects: str, **kwargs):
+    """One or more files the command reads (``nargs="+"``, quoted glob patterns expanded);
+    checked one by one as :func:`add_input` does."""
+    action = parser.add_argument(*flags, nargs="+", action=_ExpandGlobs, **kwargs)
+    action.expects = expects
+    return action
+
+
 def input_problem(path: Path, expects: str) -> str | None:
     """What is wrong with ``path`` as an input that must be ``expects`` (None: nothing seen yet)."""
     if path.is_dir():
         return f"is a directory, expected {expects}"
+    if not path.exists() and any(c in str(path) for c in GLOB_CHARS):
+        return f"no file matches this pattern, expected {expects}"
     if not path.exists():
         return f"no such file, expected {expects}"
     try:
@@ -85,7 +113,7 @@ def input_arguments(parser, args) -> list:
         expects = getattr(action, "expects", None)
         path = getattr(args, action.dest, None)
         if expects is not None and path is not None:
-            found.append((action, Path(path), expects))
+            found.extend((action, Path(p), expects) for p in (path if isinstance(path, list) else [path]))
     return found
 
 

@@ -212,7 +212,11 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
             from ..model.predict import reconstruct
             from ..viz.log_model import log_reconstruction
 
-            viewer.call(log_reconstruction, **reconstruct(model, derived))
+            def outside(reason):
+                print(f"warning: {path.name}: {reason}; the model {Path(model).name} may be far off there",
+                      file=sys.stderr)
+
+            viewer.call(log_reconstruction, **reconstruct(model, derived, warn=outside))
     summary.viewer_errors = list(viewer.errors)
     summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary

@@ -1,0 +1,235 @@
+"""Training over several recordings (operating points) and the range a model is valid in.
+
+Each processed recording is one operating point. Its cycles are split by the single-
+recording rules (:meth:`crankpress.model.workflow.Split.sequential`); the training
+cycles of all points are presented in interleaved blocks (point A block 1, point B block
+1, ..., point A block 2, ...), the validation cycles of all points (and of a held-out
+point, if any) choose the epoch. The trained speed and load range and the engine
+description go into the bundle's provenance under :data:`VALIDITY_KEY`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .workflow import Split
+
+#: Provenance key of the validity range in a model bundle.
+VALIDITY_KEY = "validity"
+#: A cycle's mean speed may lie this fraction of the trained range's ends outside it
+#: before it is flagged (cycle-to-cycle speed ripple of a trained point).
+SPEED_MARGIN = 0.02
+#: Same for the recording's load (test_point load_nm), as a fraction of the larger end, and
+#: at least this many Nm.
+LOAD_MARGIN = 0.05
+LOAD_MARGIN_MIN_NM = 0.5
+
+
+def concat_cycle_sets(sets, names=None):
+    """One CycleSet holding the cycles of several (metadata of the first).
+
+    Raises ValueError naming the recordings (``names``) when their cycles do not line up
+    (samples per cycle, angle step, indicated cylinders).
+    """
+    from ..process.dataset import CycleSet
+
+    names = list(names) if names is not None else [f"recording {i + 1}" for i in range(len(sets))]
+    first = sets[0]
+    for c, name in zip(sets[1:], names[1:], strict=True):
+        if c.theta_deg.shape[1] != first.theta_deg.shape[1] or not math.isclose(c.step_deg, first.step_deg) \
+                or tuple(c.cylinders) != tuple(first.cylinders):
+            raise ValueError(f"{name}: {c.theta_deg.shape[1]} samples per cycle at {c.step_deg:g} deg, cylinders "
+                             f"{list(c.cylinders)}; {names[0]} has {first.theta_deg.shape[1]} at "
+                             f"{first.step_deg:g} deg, cylinders {list(first.cylinders)}: process every recording "
+                             "of one model with the same angle step and the same indicated cylinders")
+
+    def cat(name):
+        return np.concatenate([getattr(c, name) for c in sets])
+
+    metrics = {k: np.concatenate([c.metrics[k] for c in sets]) for k in first.metrics}
+    times = None if any(c.time_s is None for c in sets) else cat("time_s")
+    return CycleSet(cat("cycles"), cat("theta_deg"), cat("omega_rad_s"), cat("alpha_rad_s2"), cat("merged_bar"),
+                    cat("pressure_bar"), metrics, (), dict(first.metadata), times, tuple(first.cylinders))
+
+
+def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
+    """Scaling over several operating points: zero mean / unit std, except the velocity.
+
+    Pooled over a grid of speeds, the velocity's standard deviation is the spread of the
+    operating speeds itself (1000 and 2000 rpm: 52 rad/s, against a ripple of 1-4 rad/s),
+    so unit-std scaling puts the trained speeds at -1 and +1 on each of its delay taps
+    and the hidden units switch between them just where the unseen speeds lie. ``"mean"``
+    scales it by the mean speed instead, ``(omega - mean) / mean`` (per unit: +-1/3 for
+    1000 and 2000 rpm), which keeps the speed dependence in the near-linear range of the
+    logistic; ``"std"`` is the plain :meth:`Scaling.fit`.
+    """
+    from .narx import Scaling
+
+    sc = Scaling.fit(u_train, d_train)
+    if how == "std" or "omega" not in inputs:
+        return sc
+    if how != "mean":
+        raise ValueError(f"grid_velocity_scale must be 'mean' or 'std', got {how!r}")
+    col = list(inputs).index("omega")
+    scale = np.array(sc.input_scale, dtype=np.float64)
+    scale[col] = abs(float(sc.input_offset[col])) or scale[col]
+    return replace(sc, input_scale=scale)
+
+
+def interleaved_blocks(train_per_point, block_cycles: int) -> np.ndarray:
+    """Training indices of several points in interleaved blocks of ``block_cycles``.
+
+    ``train_per_point``: one index array per point. Returns point A block 1, point B
+    block 1, ..., point A block 2, ... (a point with fewer blocks drops out).
+    """
+    blocks = [[idx[b * block_cycles:(b + 1) * block_cycles] for b in range(math.ceil(len(idx) / block_cycles))]
+              for idx in train_per_point]
+    order = [bl[b] for b in range(max(map(len, blocks), default=0)) for bl in blocks if b < len(bl)]
+    return np.concatenate(order) if order else np.zeros(0, dtype=int)
+
+
+@dataclass(frozen=True)
+class MultiSplit:
+    """Cycles of several recordings, concatenated, and how they are used.
+
+    Attributes
+    ----------
+    cycles : CycleSet
+        All recordings' cycles, in the order given.
+    split : Split
+        Indices into ``cycles``: interleaved training blocks, validation, unseen test.
+    parts : list of Split
+        Per recording, indices into that recording's own CycleSet.
+    offsets : ndarray of int
+        Index of each recording's first cycle in ``cycles``.
+    holdout : int or None
+        Index of the held-out recording (validation and test only).
+    """
+
+    cycles: object
+    split: Split
+    parts: list
+    offsets: np.ndarray
+    holdout: int | None
+
+
+def multi_split(sets, *, n_train: int, n_val: int, gap: int, block_cycles: int, holdout: int | None = None,
+                names=None) -> MultiSplit:
+    """Split every recording by :meth:`Split.sequential` and concatenate them.
+
+    The held-out recording (index ``holdout``) trains on nothing: its first ``n_val``
+    cycles join the validation cycles, those after ``gap`` more are its test cycles.
+    """
+    names = list(names) if names is not None else [f"recording {i + 1}" for i in range(len(sets))]
+    parts, train, val, test, offsets, off = [], [], [], [], [], 0
+    for i, (c, name) in enumerate(zip(sets, names, strict=True)):
+        try:
+            part = Split.sequential(len(c), 0 if i == holdout else n_train, n_val, gap)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
+        parts.append(part)
+        offsets.append(off)
+        train.append(off + part.train)
+        val.append(off + part.val)
+        test.append(off + part.test)
+        off += len(c)
+    split = Split(interleaved_blocks([t for t in train if len(t)], block_cycles), np.concatenate(val),
+                  np.concatenate(test))
+    return MultiSplit(concat_cycle_sets(sets, names), split, parts, np.asarray(offsets), holdout)
+
+
+# ---------------------------------------------------------------- validity range
+
+def cycle_speed_rpm(cs) -> np.ndarray:
+    """Mean crank speed of every cycle, rpm."""
+    return np.mean(cs.omega_rad_s, axis=1) * 60.0 / (2.0 * np.pi)
+
+
+def recording_load_nm(cs) -> float | None:
+    """The recording's load from its ``test_point`` metadata (None when it does not say)."""
+    load = (cs.metadata.get("test_point") or {}).get("load_nm")
+    return None if load is None else float(load)
+
+
+def validity_range(sets, train_parts, engine) -> dict:
+    """Plain-data validity range of a model trained on the ``train_parts`` cycles of ``sets``.
+
+    ``speed_rpm``: [min, max] of the training cycles' mean speeds; ``load_nm``: [min, max]
+    of the training recordings' test-point loads, None when any of them does not say;
+    ``engine``: the engine description's metadata it was trained with.
+    """
+    speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
+    loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
+    return {"speed_rpm": [float(speeds.min()), float(speeds.max())],
+            "load_nm": None if any(v is None for v in loads) else [min(loads), max(loads)],
+            "engine": engine.to_metadata()}
+
+
+def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
+    """Which cycles of ``cs`` lie outside a model's validity range, and why.
+
+    Returns ``(flags, reasons)``: a boolean per cycle (its mean speed outside the trained
+    speed range by more than :data:`SPEED_MARGIN`, or the recording's load outside the
+    trained load range), and one sentence per reason. No range (an older model): no flags.
+    """
+    flags = np.zeros(len(cs), dtype=bool)
+    reasons = []
+    if not validity:
+        return flags, reasons
+    lo, hi = validity["speed_rpm"]
+    rpm = cycle_speed_rpm(cs)
+    bad = (rpm < lo * (1.0 - SPEED_MARGIN)) | (rpm > hi * (1.0 + SPEED_MARGIN))
+    if bad.any():
+        reasons.append(f"{int(bad.sum())} of {len(cs)} cycles (mean speed {rpm[bad].min():.0f}-{rpm[bad].max():.0f} "
+                       f"rpm) lie outside the trained speed range {lo:.0f}-{hi:.0f} rpm")
+        flags |= bad
+    load, known = recording_load_nm(cs), validity.get("load_nm")
+    if load is not None and known:
+        margin = max(LOAD_MARGIN * max(abs(known[0]), abs(known[1])), LOAD_MARGIN_MIN_NM)
+        if load < known[0] - margin or load > known[1] + margin:
+            reasons.append(f"its load {load:g} Nm lies outside the trained load range {known[0]:g}-{known[1]:g} Nm")
+            flags[:] = True
+    return flags, reasons
+
+
+def validity_of(bundle) -> dict | None:
+    """The bundle's validity range (None for models trained before it was recorded)."""
+    return bundle.provenance.get(VALIDITY_KEY) or None
+
+
+# ---------------------------------------------------------------- scoring per point
+
+def pooled_errors(per_cycle_list):
+    """One :class:`~crankpress.model.evaluate.CycleErrors` of several (same cylinder columns)."""
+    from dataclasses import fields
+
+    from .evaluate import CycleErrors
+
+    return CycleErrors(*(np.concatenate([getattr(e, f.name) for e in per_cycle_list])
+                         for f in fields(CycleErrors)))
+
+
+def evaluate_points(bundle, sets, indices) -> tuple[list, dict | None]:
+    """Summaries per recording (its cycles at ``indices[i]``, closed loop over that recording
+    alone) and of all scored cycles pooled (None when the recordings indicate different
+    cylinders).
+
+    Returns ``(per_point, pooled)``: a list of method -> :func:`summarise` dicts, one per
+    recording, and one such dict.
+    """
+    from .evaluate import summarise
+    from .workflow import evaluate
+
+    per_point, errors = [], []
+    for cs, index in zip(sets, indices, strict=True):
+        summ, per_cycle = evaluate(bundle, cs, index)
+        per_point.append(summ)
+        errors.append(per_cycle)
+    widths = {e[next(iter(e))].pmax_meas_bar.shape[1] for e in errors}
+    if len(sets) < 2 or len(widths) != 1:
+        return per_point, (per_point[0] if len(sets) == 1 else None)
+    pooled = {m: summarise(pooled_errors([e[m] for e in errors])) for m in errors[0]}
+    return per_point, pooled
