@@ -349,7 +349,7 @@ def add_predict(sub) -> None:
             "Run a trained model closed loop over processed recordings and write, per recording, a new "
             "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
             "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones. With one "
-            "recording -o is the output file; with several (or a quoted glob pattern) -o is a folder "
+            "recording -o is the output file; with several -o is a folder "
             f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap. A cycle outside the model's "
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
             "and a warning on stderr."
