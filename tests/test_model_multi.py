@@ -258,3 +258,14 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     assert v["engine"]["bore_m"] == pytest.approx(ENGINE["bore_m"], rel=1e-12)
     assert v["load_nm"] == [10.0, 20.0]
     assert v["speed_rpm"][0] == pytest.approx(1000, rel=0.01) and v["speed_rpm"][1] == pytest.approx(1500, rel=0.01)
+
+    # without an [operating_point] table the table is headed by the measured speed
+    (tmp_path / "bare.toml").write_text(_mapping(1200, 14).split("[operating_point]")[0])
+    assert main(["import", str(tmp_path / "inside.tdms"), "--map", str(tmp_path / "bare.toml"),
+                 "-o", str(tmp_path / "bare.mcap"), "-q"]) == 0
+    assert main(["process", str(tmp_path / "bare.mcap"), "-o", str(tmp_path / "bare_p.mcap"), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "bare_p.mcap")]) == 0
+    rpm = float(np.mean(load_cycles(tmp_path / "bare_p.mcap").omega_rad_s)) * 30 / np.pi
+    assert abs(rpm - 1200) < 12
+    assert f"m.json on bare_p.mcap ({rpm:.0f} rpm measured, ? Nm)" in capsys.readouterr().out
