@@ -11,6 +11,8 @@ stores itself as plain data.
 (b) :class:`PhysicalInverse` - the slider-crank torque equation (docs/method.md section 5)
     solved for the firing cylinder's pressure, Tikhonov-regularised near TDC.
 (c) :class:`AverageCycle` - the training set's average cycle, repeated.
+(d) :class:`InverseModel` - a Dunne & Bennett style inverse model: pressure regressed on
+    crank angle, speed, acceleration and jerk with Chebyshev bases, by least squares.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from crankpress.model.estimator import CyclePosition
 from crankpress.model.evaluate import MSE_WINDOW_DEG
 from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_narx
 
-__all__ = ["TeacherForced", "train_teacher_forced", "PhysicalInverse", "AverageCycle"]
+__all__ = ["TeacherForced", "train_teacher_forced", "PhysicalInverse", "AverageCycle", "InverseModel",
+           "KinematicHistory", "chebyshev_columns"]
 
 
 class TeacherForced(RagdEstimator):
@@ -212,3 +215,254 @@ class PhysicalInverse:
         if geo is not None:
             geo = EngineGeometry(**{**geo, "firing_tdc_deg": tuple(geo["firing_tdc_deg"])})
         return cls(**{**data, "eps_fractions": tuple(data["eps_fractions"]), "geometry": geo})
+
+
+def chebyshev_columns(x, order: int) -> list:
+    """``[T_1(x), ..., T_order(x)]`` by the three-term recurrence (elementwise, no BLAS)."""
+    cols, t_prev, t = [], np.ones_like(x), x
+    for _ in range(order):
+        cols.append(t)
+        t_prev, t = t, 2.0 * x * t - t_prev
+    return cols
+
+
+@dataclass(frozen=True)
+class KinematicHistory:
+    """Streaming state of :class:`InverseModel`: position in the cycle and the last two input rows.
+
+    ``sample``: index within the cycle of the next sample; ``last_rows``: the two previous
+    samples' inputs (oldest first) as tuples, ``None`` at the start of a record.
+    """
+
+    sample: int = 0
+    last_rows: tuple | None = None
+
+
+@dataclass
+class InverseModel:
+    """Dunne & Bennett style inverse model: pressure regressed on angle, speed, acceleration, jerk.
+
+    The cycle is cut into angle windows of ``window_deg``; in window ``w``::
+
+        p = sum_a c_wa T_a(x_theta) + sum_v sum_{b=1..K} c_wvb T_b(x_v)
+
+    ``x_theta`` the angle within the window mapped to [-1, 1] (Chebyshev order
+    ``min(angle_order, samples per window - 1)``), ``x_v`` each kinematic variable ``v`` of
+    (omega, alpha, jerk) mapped to [-1, 1] by its range over the training samples of the
+    window (clipped to +-``clip``). Jerk is the angle-domain backward difference of the
+    acceleration, ``(alpha_k - alpha_{k-1}) / step`` (rad/s^2 per rad; the first sample of a
+    record has jerk 0); without an acceleration input, ``alpha = omega (omega_k -
+    omega_{k-1}) / step``; without a speed input, omega is left out. Fitted by ridge least
+    squares per window (SVD of each window's design matrix); the Chebyshev order ``K`` and
+    window width are chosen on the validation cycles (pressure MSE over the whole cycle),
+    the ridge level per window.
+
+    Parameters
+    ----------
+    omega_index, alpha_index : int or None
+        Input columns of the crank speed (rad/s) and acceleration (rad/s^2); at least one.
+    step_deg : float
+        Grid step, deg.
+    orders, window_degs, ridges : tuple
+        Candidates of ``K``, of the window width (deg) and of the ridge level (relative to
+        the largest squared singular value of the window).
+    angle_order : int
+        Chebyshev order in the angle within a window.
+    clip : float
+        Bound of the mapped inputs (limits extrapolation outside the trained range).
+    """
+
+    kind: ClassVar[str] = "inverse_model"
+
+    omega_index: int | None = 1
+    alpha_index: int | None = 0
+    step_deg: float = 1.0
+    orders: tuple = (1, 2, 3)
+    window_degs: tuple = (1.0, 6.0)
+    ridges: tuple = (0.0, 1e-8, 1e-6, 1e-4, 1e-2)
+    angle_order: int = 2
+    clip: float = 1.5
+    order: int = 0
+    window_deg: float = np.nan
+    samples_per_cycle: int = 0
+    centre: np.ndarray | None = None  # (n_windows, n_vars) centre of each mapped variable
+    half_range: np.ndarray | None = None  # (n_windows, n_vars)
+    coef: np.ndarray | None = None  # (n_windows, n_features)
+
+    def __post_init__(self):
+        if self.omega_index is None and self.alpha_index is None:
+            raise ValueError("InverseModel needs a speed (omega) or an acceleration (alpha) input")
+
+    # ---- features --------------------------------------------------------------------
+
+    def _variables(self, flat, history) -> np.ndarray:
+        """(n, n_vars) kinematic variables of a record segment; ``history``: the 2 rows before it."""
+        rows = np.concatenate([history, flat], axis=0)
+        step = np.deg2rad(self.step_deg)
+        if self.alpha_index is not None:
+            alpha = rows[:, self.alpha_index]
+        else:
+            w = rows[:, self.omega_index]
+            alpha = np.concatenate([w[:1] * 0.0, w[1:] * (w[1:] - w[:-1]) / step])
+        jerk = (alpha[2:] - alpha[1:-1]) / step
+        cols = [] if self.omega_index is None else [rows[2:, self.omega_index]]
+        cols += [alpha[2:], jerk]
+        return np.stack(cols, axis=1)
+
+    def _n_window(self, window_deg: float) -> int:
+        return max(1, int(round(window_deg / self.step_deg)))
+
+    def _features(self, v, idx, order, n_w, centre, half) -> list:
+        """Feature columns at cycle positions ``idx`` of variables ``v`` (n, n_vars)."""
+        win = idx // n_w
+        x_th = (2.0 * (idx % n_w) + 1.0) / n_w - 1.0
+        cols = [np.ones(idx.shape[0])] + chebyshev_columns(x_th, min(self.angle_order, n_w - 1))
+        x = np.clip((v - centre[win]) / half[win], -self.clip, self.clip)
+        for j in range(v.shape[1]):
+            cols += chebyshev_columns(x[:, j], order)
+        return cols
+
+    @staticmethod
+    def _combine(cols, coef_rows) -> np.ndarray:
+        """``sum_f cols[f] * coef_rows[:, f]`` in a fixed order (the same per sample however cut)."""
+        p = cols[0] * coef_rows[:, 0]
+        for f in range(1, len(cols)):
+            p = p + cols[f] * coef_rows[:, f]
+        return p
+
+    def _record_variables(self, u) -> np.ndarray:
+        flat = np.asarray(u, dtype=np.float64).reshape(-1, np.shape(u)[-1])
+        return self._variables(flat, np.repeat(flat[:1], 2, axis=0))
+
+    # ---- fitting ---------------------------------------------------------------------
+
+    def _solve(self, v, d, order, n_w):
+        """Per-window SVD of the design matrix: ``(centre, half, U^T d, s, Vt)``."""
+        n_cyc, spc = d.shape
+        n_win = -(-spc // n_w)
+        idx = np.tile(np.arange(spc), n_cyc)
+        pad = n_win * n_w - spc
+        vw = np.pad(v.reshape(n_cyc, spc, -1), ((0, 0), (0, pad), (0, 0)), mode="edge")
+        vw = vw.reshape(n_cyc, n_win, n_w, -1)
+        lo, hi = vw.min(axis=(0, 2)), vw.max(axis=(0, 2))
+        centre = 0.5 * (hi + lo)
+        half = np.where(hi > lo, 0.5 * (hi - lo), 1.0)
+        X = np.stack(self._features(v, idx, order, n_w, centre, half), axis=1)
+        # rows of each window: (n_win, n_cyc * n_w, n_feat); the last window padded with zero rows
+        Xc = np.pad(X.reshape(n_cyc, spc, -1), ((0, 0), (0, pad), (0, 0)))
+        dc = np.pad(d, ((0, 0), (0, pad)))
+        Xw = Xc.reshape(n_cyc, n_win, n_w, -1).transpose(1, 0, 2, 3).reshape(n_win, n_cyc * n_w, -1)
+        dw = dc.reshape(n_cyc, n_win, n_w).transpose(1, 0, 2).reshape(n_win, n_cyc * n_w)
+        U, s, Vt = np.linalg.svd(Xw, full_matrices=False)
+        return centre, half, np.einsum("wrf,wr->wf", U, dw), s, Vt
+
+    @staticmethod
+    def _coefficients(uty, s, Vt, ridge: float) -> np.ndarray:
+        """Ridge solution ``V diag(s / (s^2 + lam)) U^T d`` per window, ``lam = ridge max(s)^2``;
+        ``ridge = 0``: the minimum-norm least squares (singular values below 1e-12 max dropped)."""
+        smax = s[:, :1]
+        if ridge == 0.0:
+            gain = np.where(s > 1e-12 * smax, 1.0 / np.where(s > 0, s, 1.0), 0.0)
+        else:
+            gain = s / (s**2 + ridge * smax**2)
+        return np.einsum("wfg,wf->wg", Vt, gain * uty)
+
+    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> InverseModel:
+        """Least squares on the training cycles; ``K``, window and ridge chosen on ``u_val``/``d_val``
+        (without them on the last fifth of the training cycles, then refitted on all)."""
+        d = np.asarray(d_train, dtype=np.float64)
+        u = np.asarray(u_train, dtype=np.float64)
+        if u_val is None or d_val is None or len(d_val) == 0:
+            if d.shape[0] < 2:
+                raise ValueError("InverseModel needs at least 2 training cycles without validation cycles")
+            k = max(1, d.shape[0] // 5)
+            u, d, u_val, d_val = u[:-k], d[:-k], u[-k:], d[-k:]
+            full = (np.asarray(u_train, dtype=np.float64), np.asarray(d_train, dtype=np.float64))
+        else:
+            full = None
+        self.samples_per_cycle = d.shape[1]
+        v_tr, v_val = self._record_variables(u), self._record_variables(u_val)
+        d_val = np.asarray(d_val, dtype=np.float64)
+        idx_val = np.tile(np.arange(d.shape[1]), d_val.shape[0])
+        best = None
+        for window_deg in self.window_degs:
+            n_w = self._n_window(window_deg)
+            win_val = idx_val // n_w
+            for order in self.orders:
+                centre, half, uty, s, Vt = self._solve(v_tr, d, order, n_w)
+                cols = self._features(v_val, idx_val, order, n_w, centre, half)
+                errs, coefs = [], []
+                for ridge in self.ridges:
+                    c = self._coefficients(uty, s, Vt, ridge)
+                    r2 = (self._combine(cols, c[win_val]) - d_val.ravel()) ** 2
+                    errs.append(np.bincount(win_val, r2, minlength=c.shape[0]))
+                    coefs.append(c)
+                pick = np.argmin(np.stack(errs), axis=0)  # ridge level per window
+                sse = float(np.stack(errs)[pick, np.arange(pick.size)].sum())
+                if best is None or sse < best[0]:
+                    best = (sse, order, float(window_deg), pick)
+        _, self.order, self.window_deg, pick = best
+        u, d = full if full is not None else (u, d)
+        n_w = self._n_window(self.window_deg)
+        self.centre, self.half_range, uty, s, Vt = self._solve(self._record_variables(u), d, self.order, n_w)
+        coefs = np.stack([self._coefficients(uty, s, Vt, r) for r in self.ridges])
+        self.coef = coefs[pick, np.arange(pick.size)]
+        self.samples_per_cycle = d.shape[1]
+        return self
+
+    # ---- prediction ------------------------------------------------------------------
+
+    def _predict_flat(self, v, idx) -> np.ndarray:
+        n_w = self._n_window(self.window_deg)
+        cols = self._features(v, idx, self.order, n_w, self.centre, self.half_range)
+        return self._combine(cols, self.coef[idx // n_w])
+
+    def predict(self, u) -> np.ndarray:
+        """Pressure (bar), ``(n_cycles, spc)``; the cycles run as one record."""
+        if self.coef is None:
+            raise ValueError("InverseModel is not trained: call fit first")
+        n_cyc, spc = np.shape(u)[:2]
+        idx = np.tile(np.arange(spc), n_cyc)
+        return self._predict_flat(self._record_variables(u), idx).reshape(n_cyc, spc)
+
+    def initial_state(self) -> KinematicHistory:
+        """At the start of a record (cycle position 0, no history)."""
+        return KinematicHistory()
+
+    def predict_stream(self, state: KinematicHistory, u_block) -> tuple[KinematicHistory, np.ndarray]:
+        """The same reconstruction block by block (the two previous rows carried in the state)."""
+        flat = np.asarray(u_block, dtype=np.float64).reshape(-1, np.shape(u_block)[-1])
+        if flat.shape[0] == 0:
+            return state, np.zeros(0)
+        hist = np.repeat(flat[:1], 2, axis=0) if state.last_rows is None else np.array(state.last_rows)
+        idx = (state.sample + np.arange(flat.shape[0])) % self.samples_per_cycle
+        p = self._predict_flat(self._variables(flat, hist), idx)
+        last = np.concatenate([hist, flat], axis=0)[-2:]
+        nxt = KinematicHistory(int((state.sample + flat.shape[0]) % self.samples_per_cycle),
+                               tuple(tuple(float(x) for x in r) for r in last))
+        return nxt, p
+
+    def to_dict(self) -> dict:
+        """Settings, the chosen order and window, per-window input mapping and coefficients."""
+        return {"omega_index": self.omega_index, "alpha_index": self.alpha_index, "step_deg": float(self.step_deg),
+                "orders": [int(k) for k in self.orders], "window_degs": [float(w) for w in self.window_degs],
+                "ridges": [float(r) for r in self.ridges], "angle_order": int(self.angle_order),
+                "clip": float(self.clip), "order": int(self.order), "window_deg": float(self.window_deg),
+                "samples_per_cycle": int(self.samples_per_cycle),
+                "centre": np.asarray(self.centre, dtype=np.float64),
+                "half_range": np.asarray(self.half_range, dtype=np.float64),
+                "coef": np.asarray(self.coef, dtype=np.float64)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> InverseModel:
+        """Inverse of :meth:`to_dict` (arrays as ndarrays or nested lists)."""
+        arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("centre", "half_range", "coef")}
+        nv = 3 - (data["omega_index"] is None)
+        for k, a in arrays.items():
+            if a.ndim != 2 or (k != "coef" and a.shape[1] != nv):
+                raise ValueError(f"{k} has shape {a.shape}; expected (n_windows, {nv if k != 'coef' else 'n'})")
+        return cls(omega_index=data["omega_index"], alpha_index=data["alpha_index"], step_deg=float(data["step_deg"]),
+                   orders=tuple(int(k) for k in data["orders"]), window_degs=tuple(data["window_degs"]),
+                   ridges=tuple(float(r) for r in data["ridges"]), angle_order=int(data["angle_order"]),
+                   clip=float(data["clip"]), order=int(data["order"]), window_deg=float(data["window_deg"]),
+                   samples_per_cycle=int(data["samples_per_cycle"]), **arrays)

@@ -1,9 +1,9 @@
 """The one contract every pressure estimator of the model stage follows.
 
 An *estimator* reconstructs the merged cylinder pressure (bar) from crank kinematics on
-the angle grid. RAGD (:class:`crankpress.model.ragd.RagdEstimator`) and its three
+the angle grid. RAGD (:class:`crankpress.model.ragd.RagdEstimator`) and its
 baselines (:mod:`crankpress.model.baselines`: teacher forcing, the physical inverse, the
-average cycle) all implement it, so training, evaluation, prediction and the study loop
+average cycle, the inverse model) all implement it, so training, evaluation, prediction and the study loop
 over estimators instead of knowing each one.
 
 Data shapes (those of :class:`crankpress.process.dataset.CycleSet`): inputs ``u`` float64
@@ -111,7 +111,7 @@ def estimator_kinds() -> dict:
     A new estimator is added here (and in :mod:`crankpress.model.baselines` or a module of
     its own); see docs/model.md, "Adding a baseline".
     """
-    from crankpress.model.baselines import AverageCycle, PhysicalInverse, TeacherForced
+    from crankpress.model.baselines import AverageCycle, InverseModel, PhysicalInverse, TeacherForced
     from crankpress.model.ragd import RagdEstimator
 
-    return {c.kind: c for c in (RagdEstimator, TeacherForced, PhysicalInverse, AverageCycle)}
+    return {c.kind: c for c in (RagdEstimator, TeacherForced, PhysicalInverse, AverageCycle, InverseModel)}

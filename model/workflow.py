@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import AverageCycle, PhysicalInverse, TeacherForced
+from .baselines import AverageCycle, InverseModel, PhysicalInverse, TeacherForced
 from .evaluate import cycle_errors, summarise
 from .io import load_bundle_files, save_bundle_files
 from .narx import NarxConfig, Scaling
@@ -31,7 +31,7 @@ INPUTS = {
     "omega": ("omega_rad_s", "omega_rad_s"),
     "alpha_synth": ("synthesised_alpha_rad_s2", "alpha_synth_rad_s2"),
 }
-METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle")
+METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model")
 
 
 def input_arrays(cs, names) -> np.ndarray:
@@ -107,7 +107,8 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
 
     Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
     the inputs, the physical inverse on it, unless ``baselines`` is false; the average
-    cycle always (it costs nothing).
+    cycle always (it costs nothing); then the inverse model (Dunne & Bennett style) on the
+    speed and acceleration among the inputs, unless ``baselines`` is false.
     """
     est = {"RAGD": RagdEstimator(narx, ragd, scaling)}
     if baselines:
@@ -117,6 +118,11 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
             est["physical inverse"] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
                                                       theta0_deg=theta0_deg, step_deg=step_deg)
     est["average cycle"] = AverageCycle()
+    if baselines:
+        omega = [i for i, n in enumerate(inputs) if n == "omega"]
+        alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
+        est["inverse model"] = InverseModel(omega_index=omega[0] if omega else None,
+                                            alpha_index=alpha[0] if alpha else None, step_deg=step_deg)
     return est
 
 
