@@ -255,7 +255,10 @@ def _physical_on_alpha(cs_train, split, cs_test, index):
     phys.fit(cs_train.alpha_rad_s2[split.train][..., None], cs_train.merged_bar[split.train])
     p = phys.predict(cs_test.alpha_rad_s2[..., None])[index]
     return summarise(cycle_errors(p, cs_test.merged_bar[index], theta0_deg=cycle_theta0_deg(cs_test),
-                                  step_deg=cs_test.step_deg))
+                                  step_deg=cs_test.step_deg, firing_tdc_deg=cs_test.firing_tdc_deg,
+                                  window_deg=cs_test.owner_window_deg,
+                                  geometry=cs_test.engine.corrected_geometry(),
+                                  p_cyl_meas_bar=cs_test.pressure_bar[index]))
 
 
 def _stability(curves: dict, bundle) -> dict:

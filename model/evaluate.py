@@ -3,7 +3,9 @@
 The merged trace is split back into cylinders by the 240 deg windows centred on each
 firing TDC. For every cycle and cylinder: Pmax error (% of measured Pmax), error of the
 crank angle of Pmax (deg, sub-degree by a parabola through the three samples around
-the maximum) and the pressure MSE over -30..+60 deg around firing TDC (bar^2).
+the maximum) and the pressure MSE over -30..+60 deg around firing TDC (bar^2). Given the
+engine geometry and the measured per-cylinder traces, also the net IMEP (bar) and MFB50
+(deg) of each cylinder cycle, reconstructed and measured (:func:`combustion_figures`).
 
 Example
 -------
@@ -23,7 +25,7 @@ import numpy as np
 
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 
-__all__ = ["CycleErrors", "split_cylinders", "peak_refined", "cycle_errors", "summarise",
+__all__ = ["CycleErrors", "split_cylinders", "peak_refined", "combustion_figures", "cycle_errors", "summarise",
            "format_table"]
 
 #: Window of the pressure MSE, deg relative to firing TDC (inclusive).
@@ -45,6 +47,29 @@ class CycleErrors:
     theta_meas_deg: np.ndarray
     theta_pred_deg: np.ndarray
     mse_bar2: np.ndarray
+    imep_meas_bar: np.ndarray | None = None
+    imep_pred_bar: np.ndarray | None = None
+    mfb50_meas_deg: np.ndarray | None = None
+    mfb50_pred_deg: np.ndarray | None = None
+
+    def _or_nan(self, a) -> np.ndarray:
+        return np.full(self.pmax_meas_bar.shape, np.nan) if a is None else a
+
+    @property
+    def imep_err_bar(self) -> np.ndarray:
+        """``imep_pred - imep_meas``, bar (NaN where not computed)."""
+        return self._or_nan(self.imep_pred_bar) - self._or_nan(self.imep_meas_bar)
+
+    @property
+    def imep_err_pct(self) -> np.ndarray:
+        """``100 (imep_pred - imep_meas) / imep_meas``."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return 100.0 * self.imep_err_bar / self._or_nan(self.imep_meas_bar)
+
+    @property
+    def mfb50_err_deg(self) -> np.ndarray:
+        """``mfb50_pred - mfb50_meas``, deg."""
+        return self._or_nan(self.mfb50_pred_deg) - self._or_nan(self.mfb50_meas_deg)
 
     @property
     def pmax_err_pct(self) -> np.ndarray:
@@ -127,9 +152,57 @@ def peak_refined(windows, local_deg):
     return pmax, local_deg[k] + delta * step
 
 
+def combustion_figures(windows, p_cyl_bar, geometry, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                       firing_tdc_deg=FIRING_TDC_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Net IMEP (bar) and MFB50 (deg) of each cylinder cycle whose window of the merged trace is ``windows``.
+
+    Each cylinder's 720 deg cycle (local -360 .. 360 deg) is the window (from
+    :func:`split_cylinders`) and, outside it, that cylinder's measured pressure of the same
+    cycle row (angles taken modulo the row's 720 deg). Figures by
+    :func:`crankpress.process.metrics.grid_metrics` (the processing's definitions: trapezoidal
+    ``sum p dV / V_s`` over the whole cycle; MFB50 of the apparent heat release over
+    -60 .. 110 deg).
+
+    Parameters
+    ----------
+    windows : ndarray, shape (n_cycles, n_cyl, n_window)
+        Windows of :func:`split_cylinders` (``window_deg / step_deg`` samples from ``-window_deg / 2``).
+    p_cyl_bar : array_like, shape (n_cycles, samples_per_cycle, n_cyl)
+        Measured pressure of each cylinder (the columns of ``windows``), bar.
+    geometry : crankpress.engine.EngineGeometry
+        Cylinder volume.
+    theta0_deg, step_deg, firing_tdc_deg
+        As :func:`split_cylinders`.
+
+    Returns
+    -------
+    imep_net_bar, mfb50_deg : ndarray, shape (n_cycles, n_cyl)
+    """
+    from crankpress.process.metrics import FIGURES, grid_metrics
+
+    pc = np.asarray(p_cyl_bar, dtype=np.float64)
+    n_cycles, spc, n_cyl = pc.shape
+    if windows.shape[:2] != (n_cycles, n_cyl):
+        raise ValueError(f"windows {windows.shape[:2]} and per-cylinder traces {(n_cycles, n_cyl)} disagree")
+    half = windows.shape[2] // 2
+    n_local = int(round(720.0 / step_deg))
+    offsets = np.arange(-n_local // 2, n_local // 2 + 1)  # local -360 .. 360 deg
+    inside = np.flatnonzero((offsets >= -half) & (offsets < windows.shape[2] - half))
+    imep, mfb50 = np.full((n_cycles, n_cyl), np.nan), np.full((n_cycles, n_cyl), np.nan)
+    k_imep, k_mfb = FIGURES.index("imep_net_bar"), FIGURES.index("mfb50_deg")
+    for c, tdc in enumerate(firing_tdc_deg):
+        i0 = int(round((tdc - theta0_deg) / step_deg))
+        rows = pc[:, (i0 + offsets) % spc, c]
+        rows[:, inside] = windows[:, c, offsets[inside] + half]
+        fig = grid_metrics(offsets[0] * step_deg, step_deg, rows, geometry)
+        imep[:, c], mfb50[:, c] = fig[:, k_imep], fig[:, k_mfb]
+    return imep, mfb50
+
+
 def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                 firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0) -> CycleErrors:
-    """Errors of a reconstruction per cycle and cylinder (Pmax, angle of Pmax, MSE).
+                 firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0, *, geometry=None,
+                 p_cyl_meas_bar=None) -> CycleErrors:
+    """Errors of a reconstruction per cycle and cylinder (Pmax, angle of Pmax, MSE; IMEP, MFB50).
 
     Parameters
     ----------
@@ -137,6 +210,12 @@ def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, st
         Reconstructed and measured merged pressure, bar.
     theta0_deg, step_deg, firing_tdc_deg, window_deg
         Grid, engine (the cylinders to score) and window, see :func:`split_cylinders`.
+    geometry : crankpress.engine.EngineGeometry, optional
+        With ``p_cyl_meas_bar``: also the net IMEP and MFB50 of the reconstruction and of the
+        measurement (:func:`combustion_figures`; the two cycles differ only inside the window,
+        so the IMEP error is that of the window's ``sum p dV``).
+    p_cyl_meas_bar : array_like, shape (n_cycles, samples_per_cycle, n_cyl), optional
+        Measured pressure of each scored cylinder (columns as ``firing_tdc_deg``), bar.
     """
     wp, local = split_cylinders(p_pred_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
     wm, _ = split_cylinders(p_meas_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
@@ -144,7 +223,11 @@ def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, st
     pm, tm = peak_refined(wm, local)
     sel = (local >= MSE_WINDOW_DEG[0]) & (local <= MSE_WINDOW_DEG[1])
     mse = np.mean((wp[..., sel] - wm[..., sel]) ** 2, axis=-1)
-    return CycleErrors(pm, pp, tm, tp, mse)
+    if geometry is None or p_cyl_meas_bar is None:
+        return CycleErrors(pm, pp, tm, tp, mse)
+    im, fm = combustion_figures(wm, p_cyl_meas_bar, geometry, theta0_deg, step_deg, firing_tdc_deg)
+    ip, fp = combustion_figures(wp, p_cyl_meas_bar, geometry, theta0_deg, step_deg, firing_tdc_deg)
+    return CycleErrors(pm, pp, tm, tp, mse, im, ip, fm, fp)
 
 
 def _stats(a) -> dict:
@@ -162,9 +245,11 @@ def summarise(errors: CycleErrors) -> dict:
     Returns
     -------
     dict
-        ``{"pmax_err_pct": {...}, "theta_err_deg": {...}, "mse_bar2": {...},
-        "pmax_corr": float, "pmax_cov_pct": float, "n_events": int}``; ``pmax_cov_pct`` is
-        the cycle-to-cycle COV of the *measured* Pmax (per cylinder, averaged).
+        ``{"pmax_err_pct": {...}, "theta_err_deg": {...}, "mse_bar2": {...}, "imep_err_bar": {...},
+        "imep_err_pct": {...}, "mfb50_err_deg": {...}, "pmax_corr": float, "pmax_cov_pct": float,
+        "n_events": int}``; ``pmax_cov_pct`` is the cycle-to-cycle COV of the *measured* Pmax
+        (per cylinder, averaged); the IMEP and MFB50 figures are NaN where
+        :func:`cycle_errors` did not compute them.
     """
     pm, pp = errors.pmax_meas_bar, errors.pmax_pred_bar
     ok = np.isfinite(pm) & np.isfinite(pp)
@@ -181,6 +266,9 @@ def summarise(errors: CycleErrors) -> dict:
         "pmax_err_pct": _stats(errors.pmax_err_pct),
         "theta_err_deg": _stats(errors.theta_err_deg),
         "mse_bar2": _stats(errors.mse_bar2),
+        "imep_err_bar": _stats(errors.imep_err_bar),
+        "imep_err_pct": _stats(errors.imep_err_pct),
+        "mfb50_err_deg": _stats(errors.mfb50_err_deg),
         "pmax_corr": corr,
         "pmax_cov_pct": cov,
         "n_events": int(ok.sum()),
@@ -196,6 +284,9 @@ _COLUMNS = (
     ("2s theta deg", "theta_err_deg", "two_sigma"),
     ("MSE bar^2", "mse_bar2", "mean"),
     ("corr Pmax", "pmax_corr", None),
+    ("mean abs IMEP err bar", "imep_err_bar", "mean_abs"),
+    ("mean abs IMEP err %", "imep_err_pct", "mean_abs"),
+    ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs"),
 )
 
 
@@ -215,7 +306,7 @@ def format_table(summaries: dict, fmt: str = "markdown") -> str:
     for name, s in summaries.items():
         cells = [str(name)]
         for _, key, sub in _COLUMNS:
-            v = s[key] if sub is None else s[key][sub]
+            v = s.get(key, np.nan) if sub is None else s.get(key, {}).get(sub, np.nan)
             cells.append(f"{v:.3f}" if key == "pmax_corr" else f"{v:.2f}")
         rows.append(cells)
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]

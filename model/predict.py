@@ -20,11 +20,15 @@ PREDICTED_CYCLES_TOPIC = "/model/cycles"
 def predicted_blocks(bundle, cs, method: str = "RAGD"):
     """Blocks of the reconstruction: MergedPressure per cycle and CycleMetrics per cylinder.
 
-    Yields ``(topic, block)``; the measured merged trace is written beside it.
+    Yields ``(topic, block)``; the measured merged trace is written beside it. The
+    CycleMetrics hold Pmax, its angle, the net IMEP and MFB50 of the reconstruction (each
+    cylinder's cycle completed outside its window by its measured pressure, see
+    :func:`crankpress.model.evaluate.combustion_figures`); the other figures are NaN.
     """
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
     m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg,
-                     firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
+                     firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg,
+                     geometry=cs.engine.corrected_geometry(), p_cyl_meas_bar=cs.pressure_bar)
     nan = float("nan")
     for i, k in enumerate(cs.cycles):
         t0 = float(cs.time_s[i])
@@ -35,7 +39,7 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
             tdc = CYCLE_DEG * int(k) + cs.firing_tdc_deg[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
                 int(k), cs.cylinders[c], tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
-                nan, nan, nan, nan, nan, nan, t0, method)
+                float(m.imep_pred_bar[i, c]), nan, nan, nan, float(m.mfb50_pred_deg[i, c]), nan, t0, method)
 
 
 def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None) -> int:

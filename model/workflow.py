@@ -1,4 +1,4 @@
-"""Train, evaluate and predict on processed recordings: RAGD beside its three baselines.
+"""Train, evaluate and predict on processed recordings: RAGD beside its baselines.
 
 Glue between :class:`crankpress.process.dataset.CycleSet` (angle-domain arrays per cycle)
 and the model stage. A trained :class:`Bundle` maps method names to estimators
@@ -8,7 +8,8 @@ over them. Its files (:func:`save_bundle`, :func:`load_bundle`; layout in
 
 * ``STEM.json`` + ``STEM.npz``: the RAGD model (best epoch), provenance, chosen epoch;
 * ``STEM.teacher_forced.json`` + ``.npz``: the teacher-forced baseline network;
-* ``STEM.baselines.json``: the physical inverse's fitted constants and the average cycle;
+* ``STEM.baselines.json``: the physical inverse's fitted constants, the average cycle and
+  (under ``estimators``) the inverse model;
 * ``STEM.curves.json``: per-epoch training curves of both trainers.
 """
 
@@ -173,12 +174,16 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
 
     The closed-loop prediction runs over the whole CycleSet (the network's state flows
     from cycle to cycle as on a live engine); only the cycles at ``index`` are scored.
+    Net IMEP and MFB50 use the recording's engine and its measured per-cylinder traces
+    outside each cylinder's window (:func:`crankpress.model.evaluate.combustion_figures`).
     """
     preds = predictions(bundle, cs)
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     theta0 = cycle_theta0_deg(cs)
+    geometry, p_cyl = cs.engine.corrected_geometry(), cs.pressure_bar[sel]
     per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg,
-                                    firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
+                                 firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg,
+                                 geometry=geometry, p_cyl_meas_bar=p_cyl)
                  for m, p in preds.items()}
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 

@@ -26,7 +26,7 @@ import numpy as np
 from ..engine import EngineGeometry
 from ..recording.blocks import CycleMetrics
 
-__all__ = ["MetricsConfig", "CycleFigures", "FIGURES", "cycle_metrics", "cycle_metrics_array",
+__all__ = ["MetricsConfig", "CycleFigures", "FIGURES", "cycle_metrics", "cycle_metrics_array", "grid_metrics",
            "pmax_refined", "imep_bar", "point_statistics"]
 
 
@@ -423,6 +423,29 @@ def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | N
             _cycle_metrics_kernel(theta0, step, p, *prep, out[i])
         else:
             _cycle_metrics_rows(theta0, step, rows, *prep, out[i:j])
+    return out
+
+
+def grid_metrics(theta0_deg: float, step_deg: float, p_rows, geometry: EngineGeometry,
+                 config: MetricsConfig | None = None) -> np.ndarray:
+    """The nine figures of :data:`FIGURES` for every row of ``p_rows`` (n_rows, n), (n_rows, 9).
+
+    Every row is one cylinder cycle on the same uniform local grid ``theta0_deg + step_deg k``,
+    which must span -360 .. 360 deg (the net IMEP is the trapezoidal sum over the whole
+    grid); the kernel of :func:`cycle_metrics_array`.
+    """
+    cfg = config if config is not None else MetricsConfig()
+    p = np.ascontiguousarray(p_rows, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"p_rows must have shape (n_rows, n), got {p.shape}")
+    n = p.shape[1]
+    if theta0_deg > -360.0 + 1e-9 or theta0_deg + step_deg * (n - 1) < 360.0 - 1e-9:
+        raise ValueError(f"the grid {theta0_deg:g} .. {theta0_deg + step_deg * (n - 1):g} deg must span "
+                         "-360 .. 360 deg")
+    out = np.empty((p.shape[0], 9))
+    if p.shape[0]:
+        _cycle_metrics_rows(float(theta0_deg), float(step_deg), p,
+                            *_prepared(geometry, cfg, float(theta0_deg), float(step_deg), n), out)
     return out
 
 
