@@ -8,7 +8,7 @@ import pytest
 from synth_helpers import synthetic_cycles
 
 from crankpress.conventions import CYCLE_START_DEG
-from crankpress.model.baselines import AverageCycle, PhysicalInverse, TeacherForced
+from crankpress.model.baselines import AverageCycle, InverseModel, KinematicHistory, PhysicalInverse, TeacherForced
 from crankpress.model.estimator import CyclePosition, Estimator, estimator_kinds
 from crankpress.model.io import BUNDLE_LAYOUT, FORMAT
 from crankpress.model.narx import NarxConfig
@@ -28,6 +28,8 @@ from crankpress.process.dataset import CycleSet
 SMALL = NarxConfig(n_inputs=1, input_delay=3, output_delay=3, n_hidden=5)
 CFG = RagdConfig(n_epochs=4, cycles_per_epoch=2, seed=2)
 SPC = 720
+#: The estimators of the first release (the slots of the bundle layout).
+OLD_METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle")
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +41,8 @@ def data():
 def fitted(data):
     u, d = data
     ests = {"RAGD": RagdEstimator(SMALL, CFG), "teacher forced": TeacherForced(SMALL, CFG),
-            "physical inverse": PhysicalInverse(), "average cycle": AverageCycle()}
+            "physical inverse": PhysicalInverse(), "average cycle": AverageCycle(),
+            "inverse model": InverseModel(omega_index=None, alpha_index=0)}
     return {name: est.fit(u[:4], d[:4], u[4:6], d[4:6]) for name, est in ests.items()}
 
 
@@ -55,7 +58,7 @@ def stream(est, u, cuts):
 
 def test_every_kind_follows_the_contract(fitted):
     kinds = estimator_kinds()
-    assert sorted(kinds) == ["average_cycle", "physical_inverse", "ragd", "teacher_forced"]
+    assert sorted(kinds) == ["average_cycle", "inverse_model", "physical_inverse", "ragd", "teacher_forced"]
     for cls in kinds.values():
         for method in ("fit", "predict", "initial_state", "predict_stream", "to_dict", "from_dict"):
             assert callable(getattr(cls, method)), (cls, method)
@@ -83,6 +86,8 @@ def test_stream_over_any_blocks_equals_predict(fitted, data, name, block):
     assert np.array_equal(streamed, whole.ravel())
     if isinstance(state, CyclePosition):
         assert state == CyclePosition(0)  # whole cycles were fed
+    if isinstance(state, KinematicHistory):
+        assert state.sample == 0 and np.array_equal(np.array(state.last_rows), test[-1, -2:])
 
 
 def test_stream_state_is_not_modified(fitted, data):
@@ -180,7 +185,14 @@ def test_bundle_files_round_trip_with_the_old_layout(bundle, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "m.baselines.json", "m.curves.json", "m.json", "m.npz", "m.teacher_forced.json", "m.teacher_forced.npz"]
     shared = json.loads((tmp_path / "m.baselines.json").read_text())
-    assert list(shared) == ["inputs", "physical_inverse", "average_cycle_bar"]  # no new keys
+    # the old keys, and the inverse model (no slot of its own) under "estimators"
+    assert list(shared) == ["inputs", "physical_inverse", "average_cycle_bar", "estimators"]
+    assert list(shared["estimators"]) == ["inverse model"] and shared["estimators"]["inverse model"]["kind"] == \
+        "inverse_model"
+    four = Bundle({m: b.estimators[m] for m in OLD_METHODS}, b.inputs, b.curves, b.provenance)
+    save_bundle(tmp_path / "four", four)
+    assert list(json.loads((tmp_path / "four.baselines.json").read_text())) == [
+        "inputs", "physical_inverse", "average_cycle_bar"]  # a bundle of the first four: no new keys
     assert json.loads(main.read_text())["format"] == FORMAT
     loaded = load_bundle(main)
     assert tuple(loaded.estimators) == METHODS and loaded.inputs == ("alpha",)
@@ -231,7 +243,7 @@ def _write_old_bundle(folder, *, with_baselines=True):
 def test_old_bundle_files_still_load(tmp_path, with_baselines):
     weights, phys, avg = _write_old_bundle(tmp_path, with_baselines=with_baselines)
     b = load_bundle(tmp_path / "m.json")
-    want = METHODS if with_baselines else ("RAGD", "average cycle")
+    want = OLD_METHODS if with_baselines else ("RAGD", "average cycle")
     assert tuple(b.estimators) == want
     assert b.inputs == ("alpha",) and b.provenance == {"recording": "old.mcap", "train_cycles": [0, 1]}
     assert np.array_equal(b.model.W, weights["ragd"][0]) and np.array_equal(b.model.V, weights["ragd"][1])
@@ -249,4 +261,4 @@ def test_old_bundle_files_still_load(tmp_path, with_baselines):
     old = json.loads((tmp_path / "m.baselines.json").read_text())
     new = json.loads((tmp_path / "again.baselines.json").read_text())
     assert new["average_cycle_bar"] == old["average_cycle_bar"] and new["physical_inverse"] == old["physical_inverse"]
-    assert set(BUNDLE_LAYOUT) == set(METHODS)
+    assert set(BUNDLE_LAYOUT) == set(OLD_METHODS)
