@@ -12,8 +12,8 @@ calibrates the encoder by a coast-down, processes every test point, trains and s
   input is scaled by the mean speed (per unit) instead of its standard deviation;
 * the seed-to-seed spread (simulator seed and weight seed together) of the key rows.
 
-Every row shows RAGD beside the three baselines (teacher forced, physical inverse,
-average cycle). The result is a markdown report (default ``docs/results.md``).
+Every row shows RAGD beside the baselines (teacher forced, physical inverse, average
+cycle, inverse model). The result is a markdown report (default ``docs/results.md``).
 
 Protocol of a single-point row: cycles ``0 .. train_cycles-1`` of the training recording
 are the training set, presented as consecutive blocks of ``block_cycles`` cycles
@@ -439,11 +439,15 @@ _COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"),
          ("mean abs theta err deg", "theta_err_deg", "mean_abs", "{:.2f}"),
          ("theta bias deg", "theta_err_deg", "mean", "{:+.2f}"),
          ("2s theta deg", "theta_err_deg", "two_sigma", "{:.2f}"),
-         ("MSE bar^2", "mse_bar2", "mean", "{:.2f}"), ("corr Pmax", "pmax_corr", None, "{:.3f}"))
+         ("MSE bar^2", "mse_bar2", "mean", "{:.2f}"), ("corr Pmax", "pmax_corr", None, "{:.3f}"),
+         ("mean abs IMEP err %", "imep_err_pct", "mean_abs", "{:.2f}"),
+         ("IMEP bias %", "imep_err_pct", "mean", "{:+.2f}"),
+         ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs", "{:.2f}"))
 
 
 def _val(summary, key, sub):
-    v = summary[key] if sub is None else summary[key][sub]
+    """A figure of a summary; NaN when absent (results written before the figure existed)."""
+    v = summary.get(key) if sub is None else (summary.get(key) or {}).get(sub)
     return float(v) if v is not None else float("nan")
 
 
@@ -549,7 +553,8 @@ def _spread_rows(study):
         for m in METHODS:
             cells = []
             for _, k, sub, f in _COLS:
-                v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"][m], k, sub) for sd in have])
+                v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"].get(m, {}), k, sub)
+                              for sd in have])
                 cells.append("-" if not np.all(np.isfinite(v)) else
                              f"{f.format(v.mean())} ({f.format(v.min())} .. {f.format(v.max())})")
             lines.append(f"| {_label(key)} (seeds {','.join(map(str, have))}) | {m} | " + " | ".join(cells) + " |")
@@ -597,10 +602,17 @@ def write_report(study) -> str:
              "trained series-parallel, used closed loop), **physical inverse** (torque equation solved for the "
              "firing cylinder's pressure, regularised near TDC; for the velocity-only row it is fitted on the "
              "processed acceleration of the same recording), **average cycle** (the training set's average "
-             "cycle, repeated: no cycle-by-cycle information). Figures per cycle and cylinder: Pmax error "
+             "cycle, repeated: no cycle-by-cycle information), **inverse model** (a Dunne & Bennett style "
+             "regression of pressure on crank angle, speed, acceleration and jerk: Chebyshev bases per 1 or 6 deg "
+             "angle window, ridge least squares, order and ridge chosen on the validation cycles). Figures per "
+             "cycle and cylinder: Pmax error "
              "(% of measured), angle-of-Pmax error (deg), pressure MSE over -30..+60 deg around firing TDC; "
              "mean of |error|, bias (mean) and 2 sigma; correlation over cycles of reconstructed vs measured "
-             "Pmax (per cylinder, averaged; '-' for the constant average cycle).\n")
+             "Pmax (per cylinder, averaged; '-' for the constant average cycle); net IMEP error (% of measured) "
+             "and MFB50 error (deg) of each cylinder cycle, the reconstructed window completed outside it by "
+             "the measured cylinder pressure (docs/model.md, *Metrics*). No IMEP or MFB50 errors from crank "
+             "kinematics on a multi-cylinder engine have been published, so these have no literature figure "
+             "to compare with.\n")
     L.append("## Acceptance (accuracy items of issue 5)\n")
     L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
     for crit, val, ok in acceptance(study):
@@ -608,9 +620,9 @@ def write_report(study) -> str:
     L.append("")
 
     L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, "
-             "mean |Pmax err| % / mean |theta err| deg / corr Pmax\n")
-    L.append("| model | trained on | tested at | cycles | RAGD | teacher forced | physical inverse | average cycle |")
-    L.append("|---|---|---|---|---|---|---|---|")
+             "mean |Pmax err| % / mean |theta err| deg / corr Pmax / mean |IMEP err| % / mean |MFB50 err| deg\n")
+    L.append("| model | trained on | tested at | cycles | " + " | ".join(METHODS) + " |")
+    L.append("|---|---|---|---|" + "---|" * len(METHODS))
     order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
     for key in order:
         jr = _find(study, key, _seed_shown(s, key))
@@ -621,10 +633,12 @@ def write_report(study) -> str:
         for r in jr["results"]:
             cells = []
             for m in METHODS:
-                sm = r["summaries"][m]
+                sm = r["summaries"].get(m, {})
                 cells.append(f"{_fmt(_val(sm, 'pmax_err_pct', 'mean_abs'), '{:.2f}')} / "
                              f"{_fmt(_val(sm, 'theta_err_deg', 'mean_abs'), '{:.2f}')} / "
-                             f"{_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')}")
+                             f"{_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')} / "
+                             f"{_fmt(_val(sm, 'imep_err_pct', 'mean_abs'), '{:.2f}')} / "
+                             f"{_fmt(_val(sm, 'mfb50_err_deg', 'mean_abs'), '{:.2f}')}")
             L.append(f"| {_label(key)} | {trained} | {_point(r)} | {r['n_cycles']} | " + " | ".join(cells) + " |")
     L.append("")
 
@@ -647,7 +661,7 @@ def write_report(study) -> str:
             L.append("| method | " + " | ".join(c[0] for c in _COLS) + " |")
             L.append("|---|" + "---|" * len(_COLS))
             for m in METHODS:
-                sm = r["summaries"][m]
+                sm = r["summaries"].get(m, {})
                 L.append(f"| {m} | " + " | ".join(_fmt(_val(sm, k, sub), f) for _, k, sub, f in _COLS) + " |")
             L.append("")
 

@@ -37,8 +37,9 @@ def test_evaluate_scores_only_unseen_cycles(trained, capsys):
     out = capsys.readouterr().out
     cs = load_cycles(trained / "p.mcap")
     assert f"{len(cs) - 20} unseen cycles" in out
-    for method in ("RAGD", "teacher forced", "physical inverse", "average cycle"):
+    for method in ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model"):
         assert method in out
+    assert "mean abs IMEP err %" in out and "mean abs MFB50 err deg" in out
     summaries, _ = evaluate(load_bundle(trained / "m.json"), cs)
     assert summaries["average cycle"]["pmax_err_pct"]["mean_abs"] > 2  # it carries no cycle information
 
@@ -54,6 +55,12 @@ def test_predict_writes_reconstruction(trained):
     assert np.array_equal(meas[0].pressure_bar, cs.merged_bar[0])
     cycles = rec.blocks("/model/cycles")
     assert len(cycles) == 3 * len(cs) and cycles[0].source == "RAGD"
+    # the reconstruction's net IMEP and MFB50, those `evaluate` scores
+    imep = np.array([c.imep_net_bar for c in cycles]).reshape(len(cs), 3)
+    mfb50 = np.array([c.mfb50_deg for c in cycles]).reshape(len(cs), 3)
+    errors = evaluate(load_bundle(trained / "m.json"), cs)[1]["RAGD"]
+    assert np.all(np.isfinite(imep)) and np.array_equal(imep, errors.imep_pred_bar)
+    assert np.array_equal(mfb50, errors.mfb50_pred_deg, equal_nan=True)
     assert abs(pred[0].time_s - cs.time_s[0]) < 1e-12
     assert rec.metadata["prediction"]["model"] == "m.json"
 

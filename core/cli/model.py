@@ -41,9 +41,10 @@ def add_train(sub) -> None:
             "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
             "training). The first --train-cycles cycles are presented in blocks, one block per "
             "epoch, the next --val-cycles choose the best epoch (closed loop), and the remaining, "
-            "unseen cycles score the model beside three baselines: teacher-forced training of "
-            "the same network, the physical inverse of the torque equation and the training "
-            "set's average cycle. Writes MODEL.json/.npz (+ baselines and curves), plain data."
+            "unseen cycles score the model beside four baselines: teacher-forced training of "
+            "the same network, the physical inverse of the torque equation, the training "
+            "set's average cycle and an inverse model (pressure regressed on angle, speed, "
+            "acceleration and jerk by least squares). Writes MODEL.json/.npz (+ baselines and curves), plain data."
         ),
         epilog=(
             "examples:\n"
@@ -191,7 +192,8 @@ def add_evaluate(sub) -> None:
             "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
             "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
             "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
-            "Pmax over cycles. On the recording the model was trained on, only the unseen "
+            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %%) and of MFB50 "
+            "(deg) per cylinder cycle. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
         epilog="example:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap",
@@ -237,7 +239,8 @@ def add_predict(sub) -> None:
         description=(
             "Run a trained model closed loop over a processed recording and write a new MCAP "
             "with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
-            "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones."
+            "(/model/cycles: Pmax, angle of Pmax, net IMEP and MFB50 per cylinder), beside the "
+            "measured ones."
         ),
         epilog=("example:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
                 "-o recordings/nominal_pred.mcap"),
