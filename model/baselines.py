@@ -422,6 +422,9 @@ class InverseModel:
         if self.coef is None:
             raise ValueError("InverseModel is not trained: call fit first")
         n_cyc, spc = np.shape(u)[:2]
+        if spc != self.samples_per_cycle:
+            raise ValueError(f"the inverse model was fitted on cycles of {self.samples_per_cycle} samples; "
+                             f"these have {spc} (another angle grid step)")
         idx = np.tile(np.arange(spc), n_cyc)
         return self._predict_flat(self._record_variables(u), idx).reshape(n_cyc, spc)
 

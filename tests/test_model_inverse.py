@@ -104,6 +104,8 @@ def test_without_validation_cycles_and_without_an_input():
         InverseModel(alpha_index=None, omega_index=None)
     with pytest.raises(ValueError, match="not trained"):
         InverseModel().predict(u)
+    with pytest.raises(ValueError, match="720 samples; these have 360"):
+        m.predict(u[:, :360])
 
 
 # ---- IMEP and MFB50 on synthetic traces ----------------------------------------------------
