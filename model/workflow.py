@@ -1,4 +1,4 @@
-"""Train, evaluate and predict on processed recordings: RAGD beside its three baselines.
+"""Train, evaluate and predict on processed recordings: RAGD beside its baselines.
 
 Glue between :class:`crankpress.process.dataset.CycleSet` (angle-domain arrays per cycle)
 and the model stage. A trained :class:`Bundle` maps method names to estimators
@@ -8,7 +8,8 @@ over them. Its files (:func:`save_bundle`, :func:`load_bundle`; layout in
 
 * ``STEM.json`` + ``STEM.npz``: the RAGD model (best epoch), provenance, chosen epoch;
 * ``STEM.teacher_forced.json`` + ``.npz``: the teacher-forced baseline network;
-* ``STEM.baselines.json``: the physical inverse's fitted constants and the average cycle;
+* ``STEM.baselines.json``: the physical inverse's fitted constants, the average cycle and
+  (under ``estimators``) the inverse model;
 * ``STEM.curves.json``: per-epoch training curves of both trainers.
 """
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import AverageCycle, PhysicalInverse, TeacherForced
+from .baselines import AverageCycle, InverseModel, PhysicalInverse, TeacherForced
 from .evaluate import cycle_errors, summarise
 from .io import load_bundle_files, save_bundle_files
 from .narx import NarxConfig, Scaling
@@ -31,7 +32,7 @@ INPUTS = {
     "omega": ("omega_rad_s", "omega_rad_s"),
     "alpha_synth": ("synthesised_alpha_rad_s2", "alpha_synth_rad_s2"),
 }
-METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle")
+METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model")
 
 
 def input_arrays(cs, names) -> np.ndarray:
@@ -107,7 +108,8 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
 
     Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
     the inputs, the physical inverse on it, unless ``baselines`` is false; the average
-    cycle always (it costs nothing).
+    cycle always (it costs nothing); then the inverse model (Dunne & Bennett style) on the
+    speed and acceleration among the inputs, unless ``baselines`` is false.
     """
     est = {"RAGD": RagdEstimator(narx, ragd, scaling)}
     if baselines:
@@ -117,6 +119,11 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
             est["physical inverse"] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
                                                       theta0_deg=theta0_deg, step_deg=step_deg)
     est["average cycle"] = AverageCycle()
+    if baselines:
+        omega = [i for i, n in enumerate(inputs) if n == "omega"]
+        alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
+        est["inverse model"] = InverseModel(omega_index=omega[0] if omega else None,
+                                            alpha_index=alpha[0] if alpha else None, step_deg=step_deg)
     return est
 
 
@@ -167,12 +174,16 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
 
     The closed-loop prediction runs over the whole CycleSet (the network's state flows
     from cycle to cycle as on a live engine); only the cycles at ``index`` are scored.
+    Net IMEP and MFB50 use the recording's engine and its measured per-cylinder traces
+    outside each cylinder's window (:func:`crankpress.model.evaluate.combustion_figures`).
     """
     preds = predictions(bundle, cs)
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     theta0 = cycle_theta0_deg(cs)
+    geometry, p_cyl = cs.engine.corrected_geometry(), cs.pressure_bar[sel]
     per_cycle = {m: cycle_errors(p[sel], cs.merged_bar[sel], theta0_deg=theta0, step_deg=cs.step_deg,
-                                    firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
+                                 firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg,
+                                 geometry=geometry, p_cyl_meas_bar=p_cyl)
                  for m, p in preds.items()}
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 

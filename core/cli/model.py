@@ -41,10 +41,11 @@ def add_train(sub) -> None:
             "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
             "training). The first --train-cycles cycles are presented in blocks, one block per "
             "epoch, the next --val-cycles choose the best epoch (closed loop), and the remaining, "
-            "unseen cycles score the model beside three baselines: teacher-forced training of "
-            "the same network, the physical inverse of the torque equation and the training "
-            "set's average cycle. Several recordings (operating points) are each split so, their "
-            "training blocks interleaved and the velocity scaled by the mean speed. Writes "
+            "unseen cycles score the model beside four baselines: teacher-forced training of "
+            "the same network, the physical inverse of the torque equation, the training "
+            "set's average cycle and an inverse model (pressure regressed on angle, speed, "
+            "acceleration and jerk by least squares). Several recordings (operating points) are each "
+            "split so, their training blocks interleaved and the velocity scaled by the mean speed. Writes "
             "MODEL.json/.npz (+ baselines and curves), plain data, with the trained speed and load range."
         ),
         epilog=(
@@ -292,7 +293,8 @@ def add_evaluate(sub) -> None:
             "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
             "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
             "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
-            "Pmax over cycles. On the recording the model was trained on, only the unseen "
+            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %%) and of MFB50 "
+            "(deg) per cylinder cycle. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
         epilog=("examples:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap\n"
@@ -348,7 +350,7 @@ def add_predict(sub) -> None:
         description=(
             "Run a trained model closed loop over processed recordings and write, per recording, a new "
             "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
-            "(/model/cycles: Pmax and angle of Pmax per cylinder), beside the measured ones. With one "
+            "(/model/cycles: Pmax, angle of Pmax, net IMEP and MFB50 per cylinder), beside the measured ones. With one "
             "recording -o is the output file; with several -o is a folder "
             f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap. A cycle outside the model's "
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
