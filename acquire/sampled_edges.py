@@ -41,6 +41,25 @@ def EdgeState() -> np.ndarray:
     return np.array([0.0, -1.0, 0.0, 0.0])
 
 
+@numba.njit(cache=True, inline="always")
+def _hysteresis_step(v, g, prev, low, high, level, armed, pending):
+    """One sample of the edge detector: ``(armed, pending, edge)``, ``edge`` the fractional
+    global sample index of a rising edge fired at this sample, else -1."""
+    edge = -1.0
+    if armed:
+        if v < level:
+            pending = -1.0
+        elif pending < 0.0 and g > 0 and prev < level:
+            pending = g - 1.0 + (level - prev) / (v - prev)
+        if v >= high and pending >= 0.0:
+            edge = pending
+            armed = False
+            pending = -1.0
+    elif v <= low:
+        armed = True
+    return armed, pending, edge
+
+
 @numba.njit(cache=True)
 def _rising_crossings(x, low, high, level, state, out):
     """Rising-edge positions (fractional global sample index) of ``x`` into ``out``.
@@ -54,19 +73,10 @@ def _rising_crossings(x, low, high, level, state, out):
     n_out = 0
     for i in range(x.shape[0]):
         v = x[i]
-        g = seen + i
-        if armed:
-            if v < level:
-                pending = -1.0
-            elif pending < 0.0 and g > 0 and prev < level:
-                pending = g - 1.0 + (level - prev) / (v - prev)
-            if v >= high and pending >= 0.0:
-                out[n_out] = pending
-                n_out += 1
-                armed = False
-                pending = -1.0
-        elif v <= low:
-            armed = True
+        armed, pending, edge = _hysteresis_step(v, seen + i, prev, low, high, level, armed, pending)
+        if edge >= 0.0:
+            out[n_out] = edge
+            n_out += 1
         prev = v
     state[_ARMED] = 1.0 if armed else 0.0
     state[_PENDING] = pending
@@ -172,18 +182,10 @@ def _rising_crossings_auto(x, seg_len, level_frac, hyst_frac, state, out):
             level = lo + level_frac * span
             low = level - hyst_frac * span
             high = level + hyst_frac * span
-            if armed:
-                if v < level:
-                    pending = -1.0
-                elif pending < 0.0 and g > 0 and prev < level:
-                    pending = g - 1.0 + (level - prev) / (v - prev)
-                if v >= high and pending >= 0.0:
-                    out[n_out] = pending
-                    n_out += 1
-                    armed = False
-                    pending = -1.0
-            elif v <= low:
-                armed = True
+            armed, pending, edge = _hysteresis_step(v, g, prev, low, high, level, armed, pending)
+            if edge >= 0.0:
+                out[n_out] = edge
+                n_out += 1
         if seg_n >= seg_len:
             prev_max, prev_min = cur_max, cur_min
             cur_max, cur_min = -np.inf, np.inf
