@@ -160,8 +160,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         raise PressureChannelError(f"{src}: {e}") from None
     source_metadata = {**rec.metadata, "engine": desc.to_metadata()}
     if kind == "teeth":  # the reference tooth's angle is known only when a description says it
-        stated = (engine_note or note).startswith("--engine")
-        config = tooth_config(config, source_metadata if stated else rec.metadata, topics)
+        config = tooth_config(config, rec.metadata if engine is None else source_metadata, topics)
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)

@@ -134,7 +134,7 @@ def run_process(args) -> int:
 
     override = engine_override(args)
     rec = open_recording(args.file)
-    engine, engine_note = resolve_for(rec.metadata, override)
+    resolve_for(rec.metadata, override)  # the warning when nothing describes the engine
     try:
         kind = recording_kind(t.topic for t in rec.topics())
     except ValueError as e:
@@ -161,8 +161,7 @@ def run_process(args) -> int:
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet, pegging_method=args.pegging, engine=engine,
-                                engine_note=engine_note,
+                                progress=not args.quiet, pegging_method=args.pegging, engine=override,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()
