@@ -36,7 +36,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from crankpress.conventions import CYCLE_START_DEG
+from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.model import kernels as K
 from crankpress.model import narx as N
 from crankpress.model.evaluate import cycle_errors, summarise
@@ -81,6 +81,11 @@ class RagdConfig:
         Seed of the initial weights.
     theta0_deg : float
         Crank angle of sample 0 of each cycle (for the validation metrics), deg.
+    step_deg, firing_tdc_deg, window_deg
+        The rest of the cycles' grid and engine for the validation metrics: angle step
+        (deg), firing TDC of each scored cylinder within the cycle (deg) and each
+        cylinder's window (deg), as :func:`crankpress.model.evaluate.cycle_errors` takes
+        them. :func:`crankpress.model.workflow.train_bundle` sets all four from the data.
     """
 
     alpha_v: float = 0.9
@@ -98,6 +103,9 @@ class RagdConfig:
     init_v_range: float = 0.1
     seed: int = 0
     theta0_deg: float = CYCLE_START_DEG
+    step_deg: float = 1.0
+    firing_tdc_deg: tuple = FIRING_TDC_DEG
+    window_deg: float = 240.0
 
     def __post_init__(self):
         if self.block_schedule not in ("repeat", "rotate"):
@@ -149,13 +157,15 @@ def _as_cycles(u, d):
 
 
 def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
-                      theta0_deg: float = CYCLE_START_DEG) -> dict:
-    """Closed-loop figures of static weights on validation cycles (from zero state)."""
+                      theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                      firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0) -> dict:
+    """Closed-loop figures of static weights on validation cycles (from zero state); the
+    grid and engine arguments as :func:`crankpress.model.evaluate.cycle_errors`."""
     y, _ = predict_scaled(W, V, config, us_val)
     p = scaling.unscale_target(y).reshape(d_val.shape)
     if not np.all(np.isfinite(p)):
         return {"rmse_bar": np.inf, "pmax_abs_pct": np.inf, "theta_abs_deg": np.inf}
-    s = summarise(cycle_errors(p, d_val, theta0_deg))
+    s = summarise(cycle_errors(p, d_val, theta0_deg, step_deg, firing_tdc_deg, window_deg))
     return {"rmse_bar": float(np.sqrt(np.mean((p - d_val) ** 2))),
             "pmax_abs_pct": s["pmax_err_pct"]["mean_abs"],
             "theta_abs_deg": s["theta_err_deg"]["mean_abs"]}
@@ -231,7 +241,8 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
                              WT_sum, V_sum, stats)
         T = us.shape[0]
         W_avg, V_avg = np.ascontiguousarray(WT_sum.T) / T, V_sum / T
-        sc = validation_scores(W_avg, V_avg, narx_config, scaling, us_val, d_val, cfg.theta0_deg)
+        sc = validation_scores(W_avg, V_avg, narx_config, scaling, us_val, d_val, cfg.theta0_deg, cfg.step_deg,
+                               cfg.firing_tdc_deg, cfg.window_deg)
         row = {"train_rmse_bar": np.sqrt(stats[K.S_SSE] / T) * scaling.target_scale_bar,
                "val_rmse_bar": sc["rmse_bar"], "val_pmax_abs_pct": sc["pmax_abs_pct"],
                "val_theta_abs_deg": sc["theta_abs_deg"],

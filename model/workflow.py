@@ -15,7 +15,7 @@ over them. Its files (:func:`save_bundle`, :func:`load_bundle`; layout in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -144,9 +144,12 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
     theta0 = cycle_theta0_deg(cs)
     if estimators is None:
         names = tuple(INPUTS[n][1] for n in inputs)
+        # the epoch is chosen on the data's own grid and cylinders, whatever the caller's config says
+        grid = dict(theta0_deg=theta0, step_deg=float(cs.step_deg),
+                    firing_tdc_deg=tuple(float(t) for t in cs.firing_tdc_deg), window_deg=float(cs.owner_window_deg))
         estimators = default_estimators(
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
-            ragd=ragd or RagdConfig(theta0_deg=theta0), theta0_deg=theta0, step_deg=cs.step_deg,
+            ragd=replace(ragd or RagdConfig(), **grid), theta0_deg=theta0, step_deg=cs.step_deg,
             baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry())
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
     curves = {}

@@ -10,6 +10,7 @@ from synth_helpers import synthetic_cycles
 from crankpress.conventions import CYCLE_START_DEG
 from crankpress.model.baselines import AverageCycle, InverseModel, KinematicHistory, PhysicalInverse, TeacherForced
 from crankpress.model.estimator import CyclePosition, Estimator, estimator_kinds
+from crankpress.model.evaluate import cycle_errors, summarise
 from crankpress.model.io import BUNDLE_LAYOUT, FORMAT
 from crankpress.model.narx import NarxConfig
 from crankpress.model.ragd import RagdConfig, RagdEstimator
@@ -262,3 +263,27 @@ def test_old_bundle_files_still_load(tmp_path, with_baselines):
     new = json.loads((tmp_path / "again.baselines.json").read_text())
     assert new["average_cycle_bar"] == old["average_cycle_bar"] and new["physical_inverse"] == old["physical_inverse"]
     assert set(BUNDLE_LAYOUT) == set(OLD_METHODS)
+
+
+def test_epoch_selection_scores_on_the_datas_own_grid(data):
+    """RAGD's validation figures use the cycles' angle step (here 2 deg), not 1 deg."""
+    u, d = data
+    u2, d2 = u[:, ::2], d[:, ::2]
+    n, spc = d2.shape
+    theta = CYCLE_START_DEG + 2.0 * np.arange(n * spc, dtype=np.float64).reshape(n, spc)
+    cs = CycleSet(np.arange(n), theta, np.full(d2.shape, 104.7), u2[..., 0], d2, np.repeat(d2[..., None], 3, -1),
+                  {}, (), {}, np.arange(n) * 0.12)
+    assert cs.step_deg == 2.0
+    split = Split(np.arange(4), np.arange(4, 6), np.arange(6, 10))
+    narx = NarxConfig(n_inputs=1, input_delay=3, output_delay=3, n_hidden=5, input_names=("alpha_rad_s2",))
+    b = train_bundle(cs, ("alpha",), split, narx=narx, ragd=CFG, baselines=False)
+    cfg = b.estimators["RAGD"].config
+    assert (cfg.step_deg, cfg.theta0_deg, cfg.window_deg) == (2.0, CYCLE_START_DEG, 240.0)
+    best = b.curves["ragd_best_epoch"]
+    p_val = b.estimators["RAGD"].predict(u2[4:6])
+    s = summarise(cycle_errors(p_val, d2[4:6], CYCLE_START_DEG, 2.0))
+    assert b.curves["RAGD"]["val_theta_abs_deg"][best - 1] == pytest.approx(s["theta_err_deg"]["mean_abs"], rel=1e-9)
+    assert b.curves["RAGD"]["val_pmax_abs_pct"][best - 1] == pytest.approx(s["pmax_err_pct"]["mean_abs"], rel=1e-9)
+    # on a 1-deg reading of the same trace the angle figure would be half: the test can tell
+    s1 = summarise(cycle_errors(p_val, d2[4:6], CYCLE_START_DEG, 1.0))
+    assert abs(s1["theta_err_deg"]["mean_abs"] - s["theta_err_deg"]["mean_abs"]) > 1e-6
