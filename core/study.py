@@ -10,7 +10,10 @@ calibrates the encoder by a coast-down, processes every test point, trains and s
 * a multi-condition model (velocity + acceleration) trained on a grid of speeds and
   loads and tested at unseen points between them, for several weight seeds; its velocity
   input is scaled by the mean speed (per unit) instead of its standard deviation;
-* the seed-to-seed spread (simulator seed and weight seed together) of the key rows.
+* the seed-to-seed spread (simulator seed and weight seed together) of the key rows;
+* the multi-condition model again on a second simulated engine (:data:`SIM_ENGINES`
+  ``"b"``: other geometry, inertia, encoder error pattern and index position), so that
+  no figure rests on one engine.
 
 Every row shows RAGD beside the baselines (teacher forced, physical inverse, average
 cycle, inverse model). The result is a markdown report (default ``docs/results.md``).
@@ -70,6 +73,7 @@ class StudySettings:
     grid_val_per_point: int = 10
     grid_seeds: tuple = (0, 1, 2)     # weight seeds of the multi-condition model (recordings: simulator seed 0)
     grid_velocity_scale: str = "mean"  # "mean": (omega - mean) / mean (per unit); "std": unit std like the others
+    engines: tuple = ("default", "b")  # simulated engines of the multi-condition model (SIM_ENGINES keys)
     jobs: int = 2                     # worker processes (each single-threaded)
     quick: bool = False
 
@@ -80,6 +84,42 @@ class StudySettings:
                     grid_train_per_point=5, grid_val_per_point=3, grid_seeds=(0, 1), hidden=4, quick=True)
         base.update(kw)
         return cls(**base)
+
+
+# ---------------------------------------------------------------- engines
+#: Simulated engines of the study: name -> SimConfig sections that differ from the built-in
+#: test bed (``SimConfig().replace(**sections)``). "b" is a 999 cc three-cylinder with a
+#: longer stroke, a lighter flywheel, a lighter reciprocating mass, a stiffer-softer
+#: driveline mode, an encoder with a larger and differently shaped error pattern, its index
+#: 17 deg after cylinder 1's firing TDC, and slightly earlier, shorter combustion.
+SIM_ENGINES = {
+    "default": {},
+    "b": {
+        "engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
+        "crank_train": {"j0_kg_m2": 0.085, "reciprocating_mass_kg": 0.33},
+        "coupling": {"mode_hz": 12.0, "damping_ratio": 0.09},
+        "encoder": {"seed": 1103, "error_rms_deg": 0.045, "harmonic_fraction": 0.8, "n_harmonics": 3,
+                    "index_angle_deg": 17.0},
+        "combustion": {"soc_mean_deg": -23.0, "duration_mean_deg": 50.0},
+    },
+}
+
+
+def sim_config(engine: str):
+    """The SimConfig of a study engine (:data:`SIM_ENGINES`)."""
+    from .acquire.sim.config import SimConfig
+
+    if engine not in SIM_ENGINES:
+        raise ValueError(f"unknown study engine {engine!r}; known: {', '.join(SIM_ENGINES)}")
+    return SimConfig().replace(**SIM_ENGINES[engine])
+
+
+def engine_label(engine: str) -> str:
+    """How the report names an engine: its name, bore x stroke and displacement."""
+    g = sim_config(engine).engine.geometry()
+    cc = g.n_cylinders * math.pi / 4 * g.bore_m ** 2 * g.stroke_m * 1e6
+    return (f"engine {engine} ({g.n_cylinders} cyl, {g.bore_m * 1e3:.1f} x {g.stroke_m * 1e3:.1f} mm, "
+            f"{cc:.0f} cc)")
 
 
 # ---------------------------------------------------------------- recordings
@@ -93,10 +133,14 @@ def _write_new(path: Path, writer) -> None:
     writer(path)
 
 
-def recording_points(s: StudySettings) -> list:
-    """(rpm, Nm, seed) of every recording the study needs."""
-    pts = [(*s.train_point, seed) for seed in s.seeds]
-    pts += [(*p, 0) for p in (*s.test_points, *s.grid_points, *s.grid_test_points)]
+def recording_points(s: StudySettings, engine: str = "default") -> list:
+    """(rpm, Nm, seed) of every recording the study needs of an engine (the other engines
+    have only the multi-condition model's grid and test points)."""
+    if engine == "default":
+        pts = [(*s.train_point, seed) for seed in s.seeds]
+        pts += [(*p, 0) for p in (*s.test_points, *s.grid_points, *s.grid_test_points)]
+    else:
+        pts = [(*p, GRID_DATA_SEED) for p in (*s.grid_points, *s.grid_test_points)]
     out = []
     for p in pts:
         if p not in out:
@@ -122,37 +166,44 @@ def pipeline_fingerprint(calibration_file) -> str:
     return h.hexdigest()[:8]
 
 
-def prepare_recordings(s: StudySettings, progress=None) -> dict:
+def engine_work_dir(s: StudySettings, engine: str) -> Path:
+    """The work folder of an engine's recordings (a subfolder for every engine but the default)."""
+    return Path(s.work_dir) if engine == "default" else Path(s.work_dir) / f"engine_{engine}"
+
+
+def prepare_recordings(s: StudySettings, progress=None, engine: str = "default") -> dict:
     """Record, calibrate and process what is missing; returns {(rpm, Nm, seed): processed path}.
 
-    Existing files in the work folder are reused as they are, never overwritten.
+    Existing files in the work folder are reused as they are, never overwritten. Every
+    engine has its own coast-down and encoder calibration.
     """
     from .acquire.capture import record
     from .acquire.sim.testbed import SimTestBed
     from .process.calibration import EncoderCalibration, calibrate_recording
     from .process.offline import process_recording
 
-    work = Path(s.work_dir)
+    work = engine_work_dir(s, engine)
     work.mkdir(parents=True, exist_ok=True)
+    cfg = sim_config(engine)
     coast, enc = work / "coast_down.mcap", work / "encoder.json"
     if not coast.exists():
-        _write_new(coast, lambda p: record(SimTestBed(mode="coast_down"), p, progress=False))
+        _write_new(coast, lambda p: record(SimTestBed(cfg, mode="coast_down"), p, progress=False))
     if not enc.exists():
         _write_new(enc, lambda p: calibrate_recording(coast).save(p))
     cal = EncoderCalibration.load(enc)
     fp = pipeline_fingerprint(enc)
     out = {}
-    for rpm, nm, seed in recording_points(s):
+    for rpm, nm, seed in recording_points(s, engine):
         stem = _tp_stem(rpm, nm, seed, s.cycles)
         raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed_{fp}.mcap"
         if not raw.exists():
             _write_new(raw, lambda p, rpm=rpm, nm=nm, seed=seed: record(
-                SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p, progress=False))
+                SimTestBed(cfg, speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p, progress=False))
         if not proc.exists():
             _write_new(proc, lambda p, raw=raw: process_recording(raw, p, calibration=cal, progress=False))
         out[(rpm, nm, seed)] = str(proc)
         if progress:
-            progress(f"{rpm:g} rpm {nm:g} Nm seed {seed}")
+            progress(f"{'' if engine == 'default' else f'engine {engine} '}{rpm:g} rpm {nm:g} Nm seed {seed}")
     return out
 
 
@@ -182,11 +233,13 @@ class Job:
     key: str
     seed: int
     tests: tuple  # ((rpm, Nm), ...) - seed-0 recordings except the training point itself
+    engine: str = "default"  # SIM_ENGINES key; only the multi-condition model runs on the others
 
 
 def plan(s: StudySettings) -> list:
     """Training runs of the study, longest first (they are spread over workers)."""
-    jobs = [Job("multi", seed, tuple(s.grid_test_points) + tuple(s.grid_points)) for seed in s.grid_seeds]
+    jobs = [Job("multi", seed, tuple(s.grid_test_points) + tuple(s.grid_points), engine)
+            for engine in s.engines for seed in s.grid_seeds]
     for key in ("va", "synth24", "alpha", "omega", "synth8", "va_paper"):
         jobs.append(Job(key, s.seeds[0], tuple(s.test_points)))
     for seed in s.seeds[1:]:
@@ -239,9 +292,13 @@ def _stability(curves: dict, bundle) -> dict:
 
 
 def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
-    """Train one job and score it; returns plain data (picklable, JSON-able)."""
+    """Train one job and score it; returns plain data (picklable, JSON-able).
+
+    ``paths``: engine -> {(rpm, Nm, seed): processed file} (:func:`prepare_recordings`).
+    """
     from .process.dataset import load_cycles
 
+    paths = paths[job.engine]
     t0 = time.perf_counter()
     loaded = {}
 
@@ -325,16 +382,18 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
     from tqdm import tqdm
 
     t0 = time.perf_counter()
-    pts = recording_points(s)
-    with tqdm(total=len(pts), desc="recordings", unit="point", disable=None if progress else True) as bar:
-        paths = prepare_recordings(s, progress=lambda name: (bar.set_postfix_str(name), bar.update(1)))
+    engines = list(dict.fromkeys(("default", *s.engines)))
+    n_rec = sum(len(recording_points(s, e)) for e in engines)
+    with tqdm(total=n_rec, desc="recordings", unit="point", disable=None if progress else True) as bar:
+        paths = {e: prepare_recordings(s, progress=lambda name: (bar.set_postfix_str(name), bar.update(1)), engine=e)
+                 for e in engines}
     t_rec = time.perf_counter() - t0
     jobs = plan(s)
     out = []
     with tqdm(total=len(jobs), desc="training", unit="model", disable=None if progress else True) as bar:
         if s.jobs <= 1:
             for job in jobs:
-                bar.set_postfix_str(f"{job.key} seed {job.seed}")
+                bar.set_postfix_str(f"{job.key} seed {job.seed} {job.engine}")
                 out.append(run_job(job, s, paths))
                 bar.update(1)
         else:
@@ -343,10 +402,11 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
                 for f in futs:
                     r = f.result()
                     out.append(r)
-                    bar.set_postfix_str(f"{r['job']['key']} seed {r['job']['seed']} done")
+                    bar.set_postfix_str(f"{r['job']['key']} seed {r['job']['seed']} {r['job']['engine']} done")
                     bar.update(1)
     study = {"settings": asdict(s), "results": out, "recordings_s": t_rec,
-             "processed_files": sorted(Path(p).name for p in paths.values()),
+             "processed_files": sorted(Path(p).name for p in paths["default"].values()),
+             "engines": {e: {"label": engine_label(e), "sim_config": SIM_ENGINES[e]} for e in engines},
              "total_s": time.perf_counter() - t0, "machine": _machine()}
     text = write_report(study)
     from .recording.output import atomic_outputs
@@ -395,6 +455,22 @@ PAPER_TABLE = """\
 * (The paper's "mean Pmax err" is read here as our mean of |error|; its 2s as our 2 sigma.)
 """
 
+#: Why issue 16's items are not all met (the measurements behind it: docs/model.md,
+#: *The multi-condition model* and *Unfinished*).
+WHY_NOT_MET = """\
+Where a row says **no**: the multi-condition RAGD network reaches 1-4 % on Pmax between the
+trained speeds, where the inverse model fails (it fits one regression per angle window over
+the pooled speeds and cannot interpolate in speed: 80-100 % at 1500 rpm), but at the
+trained points it stays at 2-4 % and 1-2 deg, where the inverse model, fitted on those very
+points, reaches 1-1.5 % and 0.4-0.6 deg. The network's angle error is mostly spread, not
+bias: one closed-loop network of 24 hidden units, trained online over 120 cycles of four
+points, places the peak within a degree or two but not within the 0.5 deg the inverse
+model's direct per-angle regression gives. The net IMEP error of the reconstructed window
+is larger still where the trace is offset over the expansion stroke. docs/model.md records
+what was tried (scalings, held-out epoch choice, ensembles, denser grids, rates) and what
+is left.
+"""
+
 _COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"),
          ("Pmax bias %", "pmax_err_pct", "mean", "{:+.2f}"),
          ("2s Pmax %", "pmax_err_pct", "two_sigma", "{:.2f}"),
@@ -435,9 +511,9 @@ def _point(r):
     return f"{r['rpm']:g} rpm {r['nm']:g} Nm"
 
 
-def _find(study, key, seed):
+def _find(study, key, seed, engine="default"):
     for r in study["results"]:
-        if r["job"]["key"] == key and r["job"]["seed"] == seed:
+        if r["job"]["key"] == key and r["job"]["seed"] == seed and r["job"].get("engine", "default") == engine:
             return r
     return None
 
@@ -505,6 +581,149 @@ def acceptance(study) -> list:
     return rows
 
 
+#: The figures on which RAGD is compared with the baselines: (name, key, sub, higher is better).
+MAP_FIGURES = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", False),
+               ("mean abs theta err deg", "theta_err_deg", "mean_abs", False),
+               ("MSE bar^2", "mse_bar2", "mean", False), ("corr Pmax", "pmax_corr", None, True),
+               ("mean abs IMEP err %", "imep_err_pct", "mean_abs", False),
+               ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs", False))
+#: Issue 16's targets: at a trained point (unseen cycles) and at an unseen point inside the
+#: trained speed and load range, every weight seed.
+TRAINED_TARGET = {"pmax_pct": 2.0, "theta_deg": 0.5, "corr": 0.95}
+INSIDE_TARGET = {"pmax_pct": 5.0, "theta_deg": 1.5}
+
+
+def _engines(s) -> list:
+    return list(s.get("engines") or ("default",))
+
+
+def _multi_runs(study, engine):
+    runs = [(sd, _find(study, "multi", sd, engine)) for sd in _grid_seeds(study["settings"])]
+    return [(sd, jr) for sd, jr in runs if jr is not None]
+
+
+def inside_points(s) -> list:
+    """Test points of the multi-condition model strictly inside the trained speed and load range."""
+    rpms = [p[0] for p in s["grid_points"]]
+    nms = [p[1] for p in s["grid_points"]]
+    return [tuple(p) for p in s["grid_test_points"]
+            if min(rpms) < p[0] < max(rpms) and min(nms) < p[1] < max(nms)]
+
+
+def map_acceptance(study) -> list:
+    """(criterion, value text, met) of issue 16's accuracy items, per engine, every weight seed."""
+    s = study["settings"]
+    rows = []
+    for engine in _engines(s):
+        runs = _multi_runs(study, engine)
+        if not runs:
+            continue
+        name = study.get("engines", {}).get(engine, {}).get("label", f"engine {engine}")
+
+        def figs(jr, rpm, nm, m="RAGD"):
+            sm = _result_at(jr, rpm, nm)["summaries"][m]
+            return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"),
+                    _val(sm, "pmax_corr", None))
+
+        t = TRAINED_TARGET
+        for rpm, nm in s["grid_points"]:
+            f = [figs(jr, rpm, nm) for _, jr in runs]
+            ok = all(p <= t["pmax_pct"] and th <= t["theta_deg"] and c >= t["corr"] for p, th, c in f)
+            rows.append((f"{name}, multi-condition model at trained point {rpm:g}/{nm:g}, unseen cycles: "
+                         f"<= {t['pmax_pct']:g} % / <= {t['theta_deg']:g} deg / r >= {t['corr']:g}, "
+                         f"every weight seed ({len(runs)})",
+                         "; ".join(f"seed {sd}: {p:.2f} % / {th:.2f} deg / {c:.3f}"
+                                   for (sd, _), (p, th, c) in zip(runs, f)), ok))
+        t = INSIDE_TARGET
+        for rpm, nm in inside_points(s):
+            f = [figs(jr, rpm, nm) for _, jr in runs]
+            ok = all(p <= t["pmax_pct"] and th <= t["theta_deg"] for p, th, _ in f)
+            rows.append((f"{name}, multi-condition model at unseen {rpm:g}/{nm:g} (inside the trained range): "
+                         f"<= {t['pmax_pct']:g} % / <= {t['theta_deg']:g} deg, every weight seed ({len(runs)})",
+                         "; ".join(f"seed {sd}: {p:.2f} % / {th:.2f} deg"
+                                   for (sd, _), (p, th, _) in zip(runs, f)), ok))
+        lost = beaten_by(study, engine)
+        n = len(runs) * len(_result_points(runs)) * 2 * len(MAP_FIGURES)
+        rows.append((f"{name}: RAGD beats the average cycle and the inverse model on every figure "
+                     f"({', '.join(f[0] for f in MAP_FIGURES)}) at every point, every weight seed",
+                     (f"lost {len(lost)} of {n} comparisons (where and why: *Where RAGD does not beat the "
+                      "baselines* below)") if lost else f"won all {n} comparisons", not lost))
+    return rows
+
+
+def _result_points(runs) -> list:
+    return [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
+
+
+def beaten_by(study, engine) -> list:
+    """(seed, rpm, nm, figure, RAGD value, baseline, its value) wherever a baseline does better
+    than RAGD on a figure of :data:`MAP_FIGURES` (the average cycle has no correlation)."""
+    out = []
+    for sd, jr in _multi_runs(study, engine):
+        for r in jr["results"]:
+            for fname, key, sub, higher in MAP_FIGURES:
+                mine = _val(r["summaries"]["RAGD"], key, sub)
+                for base in ("average cycle", "inverse model"):
+                    other = _val(r["summaries"][base], key, sub)
+                    if not np.isfinite(other):
+                        continue  # a figure the baseline has none of (the average cycle's correlation)
+                    worse = (not np.isfinite(mine)) or (mine < other if higher else mine > other)
+                    if worse:
+                        out.append((sd, r["rpm"], r["nm"], fname, mine, base, other))
+    return out
+
+
+def _map_tables(study) -> str:
+    """Per engine: the multi-condition model at every point, mean over weight seeds (min .. max),
+    RAGD beside the average cycle and the inverse model; then where RAGD loses."""
+    s = study["settings"]
+    L = []
+    for engine in _engines(s):
+        runs = _multi_runs(study, engine)
+        if not runs:
+            continue
+        info = study.get("engines", {}).get(engine, {})
+        L.append(f"### {info.get('label', f'engine {engine}')}\n")
+        if info.get("sim_config"):
+            L.append("Simulator settings that differ from the built-in test bed: "
+                     + "; ".join(f"{sec}: " + ", ".join(f"{k} = {v}" for k, v in vals.items())
+                                 for sec, vals in info["sim_config"].items()) + ".\n")
+        L.append(f"Weight seeds {', '.join(str(sd) for sd, _ in runs)}; each cell: mean over the seeds (min .. max). "
+                 "Points in *italics* are unseen operating points (all cycles of recordings never trained on); "
+                 "the others are unseen cycles of the trained points.\n")
+        L.append("| point | method | " + " | ".join(f[0] for f in MAP_FIGURES) + " |")
+        L.append("|---|---|" + "---|" * len(MAP_FIGURES))
+        trained = [tuple(p) for p in s["grid_points"]]
+        for rpm, nm in _result_points(runs):
+            pt = f"{rpm:g}/{nm:g}" if (rpm, nm) in trained else f"*{rpm:g}/{nm:g}*"
+            for m in ("RAGD", "average cycle", "inverse model"):
+                cells = []
+                for _, key, sub, _ in MAP_FIGURES:
+                    v = np.array([_val(_result_at(jr, rpm, nm)["summaries"][m], key, sub) for _, jr in runs])
+                    f = "{:.3f}" if key == "pmax_corr" else "{:.2f}"
+                    cells.append("-" if not np.all(np.isfinite(v)) else
+                                 f"{f.format(v.mean())} ({f.format(v.min())} .. {f.format(v.max())})")
+                L.append(f"| {pt} | {m} | " + " | ".join(cells) + " |")
+        L.append("")
+        lost = beaten_by(study, engine)
+        if lost:
+            L.append(f"Where RAGD does not beat the baselines ({len(lost)} comparisons of "
+                     f"{len(runs) * len(_result_points(runs)) * 2 * len(MAP_FIGURES)}): per baseline, point and "
+                     "figure, the weight seeds where it does better than RAGD, and both values (mean over those "
+                     "seeds).\n")
+            L.append("| baseline | point | figure | seeds | RAGD | baseline |\n|---|---|---|---|---|---|")
+            groups = {}
+            for sd, rpm, nm, fname, mine, base, other in lost:
+                groups.setdefault((base, rpm, nm, fname), []).append((sd, mine, other))
+            for (base, rpm, nm, fname), items in groups.items():
+                mine = np.array([m for _, m, _ in items], dtype=float)
+                L.append(f"| {base} | {rpm:g}/{nm:g} | {fname} | {','.join(str(sd) for sd, _, _ in items)} | "
+                         f"{_fmt(float(np.mean(mine)) if np.all(np.isfinite(mine)) else np.nan, '{:.2f}')} | "
+                         f"{np.mean([o for _, _, o in items]):.2f} |")
+            L.append("")
+    return "\n".join(L)
+
+
 def _spread_rows(study):
     seeds = study["settings"]["seeds"]
     tp = tuple(study["settings"]["train_point"])
@@ -523,15 +742,15 @@ def _spread_rows(study):
     return "\n".join(lines)
 
 
-def _multi_seed_section(study) -> str:
+def _multi_seed_section(study, engine="default") -> str:
     """The multi-condition model for every weight seed: RAGD at each of its test points."""
     s = study["settings"]
-    runs = [(sd, _find(study, "multi", sd)) for sd in _grid_seeds(s)]
-    runs = [(sd, jr) for sd, jr in runs if jr is not None]
+    runs = _multi_runs(study, engine)
     if not runs:
         return ""
     pts = [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
-    L = [f"## Multi-condition model over weight seeds ({', '.join(str(sd) for sd, _ in runs)})\n",
+    name = study.get("engines", {}).get(engine, {}).get("label", f"engine {engine}")
+    L = [f"## Multi-condition model over weight seeds ({', '.join(str(sd) for sd, _ in runs)}), {name}\n",
          f"The same recordings (simulator seed {GRID_DATA_SEED}) and protocol; only the weight-initialisation "
          "seed differs. Each cell: RAGD mean |Pmax err| % (Pmax bias %) / mean |theta err| deg; the first "
          f"{len(s['grid_test_points'])} columns are the unseen operating points, the others unseen cycles of "
@@ -580,18 +799,32 @@ def write_report(study) -> str:
     for crit, val, ok in acceptance(study):
         L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
     L.append("")
+    rows16 = map_acceptance(study)
+    if rows16:
+        L.append("## Acceptance (accuracy items of issue 16): one model across the operating map, two engines\n")
+        L.append("The multi-condition model (velocity + acceleration, trained on "
+                 + ", ".join(f"{p[0]:g}/{p[1]:g}" for p in s["grid_points"])
+                 + ") on each simulated engine, for every weight seed; the tables per engine are under "
+                 "*The multi-condition model on every engine*.\n")
+        L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
+        for crit, val, ok in rows16:
+            L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
+        L.append("")
+        L.append(WHY_NOT_MET)
 
     L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, "
              "mean |Pmax err| % / mean |theta err| deg / corr Pmax / mean |IMEP err| % / mean |MFB50 err| deg\n")
     L.append("| model | trained on | tested at | cycles | " + " | ".join(METHODS) + " |")
     L.append("|---|---|---|---|" + "---|" * len(METHODS))
     order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
-    for key in order:
-        jr = _find(study, key, _seed_shown(s, key))
+    summary_rows = [(k, "default") for k in order] + [("multi", e) for e in _engines(s) if e != "default"]
+    for key, engine in summary_rows:
+        jr = _find(study, key, _seed_shown(s, key), engine)
         if jr is None:
             continue
         trained = (f"{s['train_point'][0]:g}/{s['train_point'][1]:g}" if key != "multi"
                    else " + ".join(f"{p[0]:g}/{p[1]:g}" for p in s["grid_points"]))
+        label = _label(key) + ("" if engine == "default" else f", engine {engine}")
         for r in jr["results"]:
             cells = []
             for m in METHODS:
@@ -601,7 +834,7 @@ def write_report(study) -> str:
                              f"{_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')} / "
                              f"{_fmt(_val(sm, 'imep_err_pct', 'mean_abs'), '{:.2f}')} / "
                              f"{_fmt(_val(sm, 'mfb50_err_deg', 'mean_abs'), '{:.2f}')}")
-            L.append(f"| {_label(key)} | {trained} | {_point(r)} | {r['n_cycles']} | " + " | ".join(cells) + " |")
+            L.append(f"| {label} | {trained} | {_point(r)} | {r['n_cycles']} | " + " | ".join(cells) + " |")
     L.append("")
 
     L.append(f"## Full tables (seed {seeds[0]})\n")
@@ -649,6 +882,13 @@ def write_report(study) -> str:
     L.append("")
 
     L.append(_multi_seed_section(study))
+    tables = _map_tables(study)
+    if tables:
+        L.append("## The multi-condition model on every engine\n")
+        L.append(tables)
+        for engine in _engines(s):
+            if engine != "default":
+                L.append(_multi_seed_section(study, engine))
     L.append("## The paper's figures (docs/method.md section 9), for comparison\n")
     L.append(PAPER_TABLE)
 
@@ -685,7 +925,11 @@ def write_report(study) -> str:
                 "input and the target by their standard deviation. " if s.get("grid_velocity_scale", "std") == "mean"
                 else "Every input scaled to zero mean, unit std. ")
              + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, "
-               f"all on simulator seed {GRID_DATA_SEED}'s recordings.")
+               f"all on simulator seed {GRID_DATA_SEED}'s recordings. The same model and protocol on every "
+               f"engine of `--engines` ({', '.join(_engines(s))}); every engine has its own coast-down, encoder "
+               "calibration and recordings (`engine_<name>/` in the work folder); the engines' simulator "
+               "settings are in `core/study.py` (`SIM_ENGINES`) and under *The multi-condition model on every "
+               "engine*.")
     runs = ", ".join("{}/{} {:.0f} s".format(r["job"]["key"], r["job"]["seed"], r["total_s"]) for r in study["results"])
     L.append(f"* Runtime: {study['total_s'] / 60:.1f} min in all ({study['recordings_s']:.0f} s preparing recordings), "
              f"{s['jobs']} worker process(es), numba single-threaded; per training run (RAGD + teacher forced + "
@@ -704,6 +948,6 @@ def write_report(study) -> str:
 def summary_text(study) -> str:
     """Short console summary: acceptance lines and the runtime."""
     lines = [f"study finished in {study['total_s'] / 60:.1f} min; wrote {study['settings']['output']}"]
-    for crit, val, ok in acceptance(study):
+    for crit, val, ok in acceptance(study) + map_acceptance(study):
         lines.append(f"  [{'ok' if ok else 'NOT MET'}] {crit}: {val}")
     return "\n".join(lines)

@@ -8,7 +8,17 @@ import pytest
 
 from crankpress.cli import main
 from crankpress.model.workflow import METHODS
-from crankpress.study import KEY_ROWS, MULTI, ROWS, StudySettings, plan, recording_points
+from crankpress.study import (
+    KEY_ROWS,
+    MULTI,
+    ROWS,
+    SIM_ENGINES,
+    StudySettings,
+    beaten_by,
+    map_acceptance,
+    plan,
+    recording_points,
+)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +48,9 @@ def test_report_has_every_row_and_method(report):
     assert "QUICK MODE" in text
     rows = _table_rows(text, "## Summary")
     labels = {r[0] for r in rows}
-    assert labels == {v[0] for v in ROWS.values()} | {MULTI[1]}
+    others = [e for e in StudySettings().engines if e != "default"]
+    assert others, "the study runs the multi-condition model on a second engine"
+    assert labels == {v[0] for v in ROWS.values()} | {MULTI[1]} | {f"{MULTI[1]}, engine {e}" for e in others}
     s = StudySettings.quick_settings()
     for _key, (label, _, _) in ROWS.items():
         points = {r[2] for r in rows if r[0] == label}
@@ -66,7 +78,8 @@ def test_full_tables_are_finite(report):
             n += 1
             nums = [float(c) for c in cells[1:] if c != "-"]
             assert len(nums) >= 7 and all(math.isfinite(v) for v in nums)
-    assert n == len(METHODS) * sum(len(j.tests) for j in plan(StudySettings.quick_settings()) if j.seed == 0)
+    assert n == len(METHODS) * sum(len(j.tests) for j in plan(StudySettings.quick_settings())
+                                   if j.seed == 0 and j.engine == "default")
 
 
 def test_seed_spread_and_raw_numbers(report):
@@ -80,8 +93,57 @@ def test_seed_spread_and_raw_numbers(report):
     # recordings are reused, never overwritten
     files = sorted((d / "rec").glob("*.mcap"))
     assert len(files) == 1 + 2 * len(recording_points(s))
+    assert len(list((d / "rec" / "engine_b").glob("*.mcap"))) == 1 + 2 * len(recording_points(s, "b"))
     mtimes = [f.stat().st_mtime_ns for f in files]
     from crankpress.study import prepare_recordings
 
     prepare_recordings(StudySettings.quick_settings(work_dir=str(d / "rec")))
     assert [f.stat().st_mtime_ns for f in files] == mtimes
+
+
+def test_second_engine_is_another_engine(report):
+    """Engine b's recordings carry its own geometry and index position, and its own calibration."""
+    from crankpress.process.calibration import EncoderCalibration
+    from crankpress.recording.reader import open_recording
+
+    d, _, raw = report
+    b = SIM_ENGINES["b"]
+    f = next((d / "rec" / "engine_b").glob("tp_1500rpm_15Nm_*_processed_*.mcap"))
+    meta = open_recording(f).metadata
+    assert meta["engine"]["bore_m"] == pytest.approx(b["engine"]["bore_m"])
+    assert meta["engine"]["stroke_m"] == pytest.approx(b["engine"]["stroke_m"])
+    assert meta["sensors"]["encoder"]["index_angle_deg"] == pytest.approx(b["encoder"]["index_angle_deg"])
+    cal_a = EncoderCalibration.load(d / "rec" / "encoder.json")
+    cal_b = EncoderCalibration.load(d / "rec" / "engine_b" / "encoder.json")
+    assert abs(cal_a.mark_deg - cal_b.mark_deg).max() > 0.02  # another encoder's pattern
+    assert {r["job"]["engine"] for r in raw["results"] if r["job"]["key"] == "multi"} == {"default", "b"}
+
+
+def test_issue16_acceptance_rows_follow_the_numbers(report):
+    """One row per trained point, inside point and engine; 'met' follows the figures; a doctored
+    result that beats every baseline turns the comparison row to met."""
+    import copy
+
+    _, text, raw = report
+    s = raw["settings"]
+    rows = map_acceptance(raw)
+    n_inside = sum(1 for p in s["grid_test_points"] if 1000 < p[0] < 2000 and 10 < p[1] < 20)
+    assert len(rows) == len(s["engines"]) * (len(s["grid_points"]) + n_inside + 1)
+    assert "## Acceptance (accuracy items of issue 16)" in text
+    for crit, _val, _ok in rows:
+        assert f"| {crit} |" in text
+    good = copy.deepcopy(raw)
+    for r in good["results"]:
+        for pt in r["results"]:
+            sm = pt["summaries"]["RAGD"]
+            for k in ("pmax_err_pct", "theta_err_deg", "mse_bar2", "imep_err_pct", "mfb50_err_deg"):
+                sm[k] = {"mean": 0.0, "mean_abs": 0.01, "two_sigma": 0.0}
+            sm["pmax_corr"] = 0.999
+    assert beaten_by(good, "b") == []
+    assert all(ok for _, _, ok in map_acceptance(good))
+    bad = copy.deepcopy(good)
+    multi_b = next(r for r in bad["results"] if r["job"]["key"] == "multi" and r["job"]["engine"] == "b")
+    multi_b["results"][0]["summaries"]["RAGD"]["theta_err_deg"]["mean_abs"] = 99.0
+    lost = beaten_by(bad, "b")
+    assert len(lost) == 2 and {x[5] for x in lost} == {"average cycle", "inverse model"}
+    assert [ok for _, _, ok in map_acceptance(bad)].count(False) == 2  # the inside point and the comparison

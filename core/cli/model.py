@@ -444,6 +444,9 @@ def add_study(sub) -> None:
                         f"(default {s.train_cycles})")
     p.add_argument("--seeds", type=lambda t: tuple(int(x) for x in t.split(",")), default=None,
                    help=f"seeds of the spread of the key rows, comma list (default {','.join(map(str, s.seeds))})")
+    p.add_argument("--engines", type=lambda t: tuple(x.strip() for x in t.split(",") if x.strip()), default=None,
+                   help="simulated engines of the multi-condition model, comma list of names in "
+                        f"core/study.py SIM_ENGINES (default {','.join(s.engines)})")
     p.add_argument("--jobs", type=int, default=s.jobs,
                    help="worker processes, each single-threaded (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
@@ -454,9 +457,15 @@ def run_study_cmd(args) -> int:
     from ..study import StudySettings, run_study
 
     kw = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
-    for name in ("epochs", "cycles", "train_cycles", "seeds"):
+    for name in ("epochs", "cycles", "train_cycles", "seeds", "engines"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
+    from ..study import SIM_ENGINES
+
+    unknown = [e for e in kw.get("engines", ()) if e not in SIM_ENGINES]
+    if unknown or kw.get("engines") == ():
+        raise ValueError(f"--engines: {', '.join(unknown) or 'empty'} is not a study engine; known: "
+                       f"{', '.join(SIM_ENGINES)}")
     s = StudySettings.quick_settings(**kw) if args.quick else StudySettings(**kw)
     run_study(s, progress=not args.quiet)
     return 0
