@@ -1,12 +1,14 @@
 """Numba flags of the model stage, in one place.
 
-Every kernel of :mod:`crankpress.model` is compiled with :data:`JIT_OPTIONS`. The
-fast-math subset allows re-association and contraction (so LLVM may vectorise the
-dot products with FMA) but keeps NaN/Inf semantics, so the finiteness checks of the
-trainer still work. ``error_model="numpy"``: a float division by zero gives inf/nan
-instead of raising, so numba emits no zero-divisor branch and the logistic loops can be
-vectorised. The results are deterministic for a given machine: the same
-code path runs for every sample, whether a record is processed whole or in blocks.
+Every kernel of :mod:`crankpress.model` is compiled with :data:`JIT_OPTIONS`. No
+fast-math: with re-association and contraction allowed, LLVM sums the dot products in an
+order that depends on the CPU's vector width (AVX2 or AVX-512) and fuses them into FMAs
+where it likes, so the same training run gave different weights on two machines, and
+RAGD's chaotic closed loop turned the last-bit differences into a different best epoch
+(docs/model.md, *Reproducibility*). Strict IEEE order costs < 10 % here
+(``bench/bench_model.py``). ``error_model="numpy"``: a float division by zero gives
+inf/nan instead of raising, so numba emits no zero-divisor branch. The same code path
+runs for every sample, whether a record is processed whole or in blocks.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ __all__ = ["JIT_OPTIONS", "njit", "njit_inline"]
 JIT_OPTIONS = {
     "cache": True,
     "nogil": True,
-    "fastmath": {"reassoc", "contract", "nsz", "arcp"},
+    "fastmath": False,
     "error_model": "numpy",
 }
 

@@ -39,7 +39,7 @@ RAD2DEG = 180.0 / math.pi
 DEG2RAD = math.pi / 180.0
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _pressure_bar(theta_deg, c, tdc_deg, tabs, k0, step_deg):
     """Linear interpolation of cylinder ``c``'s pressure table at angle ``theta_deg``."""
     rel = theta_deg - tdc_deg[c] + 360.0
@@ -60,7 +60,7 @@ def _pressure_bar(theta_deg, c, tdc_deg, tabs, k0, step_deg):
     return tabs[kk, c, i] * (1.0 - f) + tabs[kk, c, i + 1] * f
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, dy):
     """Right-hand side of the crank-train ODE into ``dy``."""
     th = y[0]
@@ -98,7 +98,7 @@ def _rhs(y, p, tdc_deg, cos_tdc, sin_tdc, tabs, k0, dy):
     dy[5] = p[P_KI] * err
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _integrate(y, h, n_steps, theta_stop_rad, p, tdc_deg, tabs, k0, out):
     """Integrate up to ``n_steps`` RK4 steps of ``h`` s; stop after ``theta >= stop``.
 
@@ -147,7 +147,7 @@ def _integrate(y, h, n_steps, theta_stop_rad, p, tdc_deg, tabs, k0, out):
     return n
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_partial(y, h, p, tdc_deg, tabs, k0):
     """One RK4 step of arbitrary length ``h`` (lands the state on the trigger)."""
     cos_tdc = np.cos(tdc_deg * DEG2RAD)
@@ -171,7 +171,7 @@ def _rk4_partial(y, h, p, tdc_deg, tabs, k0):
         y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _integrate_disc(y, h, n_steps, j_kg_m2, coulomb, viscous, aero, out):
     """Coast-down disc under friction ``Tc + b w + a w^2``; stop once ``w <= 0``.
 
@@ -205,7 +205,7 @@ def _integrate_disc(y, h, n_steps, j_kg_m2, coulomb, viscous, aero, out):
     return n
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _hermite(y0, y1, d0, d1, h, s):
     """Cubic Hermite value and derivative (per unit time) at fraction ``s`` of a step."""
     s2 = s * s
@@ -217,7 +217,7 @@ def _hermite(y0, y1, d0, d1, h, s):
     return v, dv
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _theta_at_times(t_rel, h, n_rows, th, om):
     """Crank angle (rad) at times ``t_rel`` (s after row 0) by cubic Hermite."""
     out = np.empty(t_rel.shape[0])
@@ -233,7 +233,7 @@ def _theta_at_times(t_rel, h, n_rows, th, om):
     return out
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _crossing_times(targets, h, n_rows, th, om, out_t):
     """Times (s after row 0) at which ``th`` passes each sorted target angle (rad).
 
@@ -276,7 +276,7 @@ def _crossing_times(targets, h, n_rows, th, om, out_t):
     return found
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _truth_at_angles(targets, t_rel, h, rec, p, tdc_deg, tabs, k0, out_om, out_al):
     """Engine speed and acceleration (ODE right-hand side) at crossing times."""
     cos_tdc = np.cos(tdc_deg * DEG2RAD)
@@ -300,7 +300,7 @@ def _truth_at_angles(targets, t_rel, h, rec, p, tdc_deg, tabs, k0, out_om, out_a
         out_al[q] = dy[1]
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@numba.njit(cache=True, error_model="numpy")
 def _pressures_at(theta_deg, tdc_deg, tabs, k0, step_deg, out):
     """Absolute pressure (bar) of every cylinder at each angle, into ``out (n, n_cyl)``."""
     for q in range(theta_deg.shape[0]):
