@@ -6,10 +6,16 @@ Measures, on one core, for 24 hidden neurons, two inputs, delays 6/6:
   same per-sample step (forward, RTRL total derivatives, switch, normalised update);
 * closed-loop prediction throughput (numba kernel) vs a plain NumPy step loop.
 
+* the whole trainer (presentation + the per-epoch closed-loop validation scoring) per
+  presented sample, on one operating point and on four points (a multi-recording
+  training set: concatenated cycle sets, interleaved blocks), and the ratio of the two;
+* the inverse-model baseline's fit and prediction throughput beside RAGD's.
+
 Run: ``.venv/bin/python bench/bench_model.py``. Targets: <= 2 us/sample training,
->= 5 M samples/s prediction. ``--accuracy`` also runs the acceptance case (simulated
-test bed, 1000 rpm 10 Nm, synthesised acceleration; train cycles 0-9, validation
-200-239, test 250-398) and prints RAGD beside the baselines.
+>= 5 M samples/s prediction, multi-recording training at the same cost per sample.
+``--accuracy`` also runs the acceptance case (simulated test bed, 1000 rpm 10 Nm,
+synthesised acceleration; train cycles 0-9, validation 200-239, test 250-398) and prints
+RAGD beside the baselines.
 """
 
 from __future__ import annotations
@@ -119,6 +125,83 @@ def main():
           f" us/sample   speed-up x{train_numpy_us / train_numba_us:6.1f}   (target <= 2 us)")
     print(f"closed loop     numba {pred_numba_ms:8.3f} M samples/s  numpy {pred_numpy_ms:8.4f}"
           f" M samples/s  speed-up x{pred_numba_ms / pred_numpy_ms:6.1f}   (target >= 5 M/s)")
+    one, four = trainer_per_sample()
+    print(f"whole trainer   one point {one:8.3f} us/sample   four points {four:8.3f} us/sample   "
+          f"ratio {four / one:5.2f}   (target: ratio ~1, both <= 2 us)")
+    fit_ms, pred_ms = inverse_model_speed()
+    print(f"inverse model   fit {fit_ms:8.3f} M samples/s (training + validation cycles, order and ridge search)   "
+          f"prediction {pred_ms:8.3f} M samples/s   (RAGD closed loop {pred_numba_ms:.2f} M/s)")
+
+
+def trainer_per_sample(n_epochs: int = 40):
+    """Whole-trainer cost per presented sample: one point vs four points (same totals).
+
+    The four-point set is four synthetic operating points (speed 1000-2000 rpm scaled
+    traces), concatenated and split into interleaved blocks as ``crankpress train A B C D``
+    does (:func:`crankpress.model.multi.interleaved_blocks`); the one-point set has the same
+    number of training and validation cycles. Returns (one_us, four_us).
+    """
+    import sys
+    from pathlib import Path
+
+    from crankpress.model.multi import interleaved_blocks
+    from crankpress.model.ragd import RagdConfig, train_narx
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from synth_helpers import synthetic_cycles
+
+    cfg = NarxConfig(n_inputs=2, input_delay=6, output_delay=6, n_hidden=24,
+                     input_names=("alpha_rad_s2", "omega_rad_s"))
+    rc = RagdConfig(n_epochs=n_epochs, cycles_per_epoch=10, block_schedule="rotate")
+    points = []
+    for k in range(4):
+        a, d = synthetic_cycles(50, seed=k)
+        w = (1000.0 + 1000.0 * k / 3) * np.pi / 30
+        u = np.concatenate([a, w + 0.01 * np.cumsum(a, axis=1)], axis=-1)
+        points.append((u, d * (1.0 + 0.1 * k)))
+    one_u, one_d = points[0]
+    train_one, val = np.arange(40), np.arange(40, 50)
+    four_u = np.concatenate([p[0] for p in points])
+    four_d = np.concatenate([p[1] for p in points])
+    order = interleaved_blocks([50 * k + np.arange(10) for k in range(4)], 10)
+    val4 = np.concatenate([50 * k + np.arange(40, 42) for k in range(4)])
+    sets = {"one point": (one_u[train_one], one_d[train_one], one_u[val[:8]], one_d[val[:8]]),
+            "four points": (four_u[order], four_d[order], four_u[val4], four_d[val4])}
+    out = {}
+    for name, (ut, dt, uv, dv) in sets.items():
+        train_narx(ut[:10], dt[:10], uv[:2], dv[:2], cfg, RagdConfig(n_epochs=1))  # compile
+        best = np.inf
+        for _ in range(2):
+            t0 = time.perf_counter()
+            train_narx(ut, dt, uv, dv, cfg, rc)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = best / (n_epochs * 10 * ut.shape[1]) * 1e6
+    return out["one point"], out["four points"]
+
+
+def inverse_model_speed():
+    """Inverse model (Dunne & Bennett style baseline): fit and prediction, samples per second."""
+    import sys
+    from pathlib import Path
+
+    from crankpress.model.baselines import InverseModel
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from synth_helpers import synthetic_cycles
+
+    a, d = synthetic_cycles(60, seed=1)
+    u = np.concatenate([a, 104.7 + 0.01 * np.cumsum(a, axis=1)], axis=-1)
+    est = InverseModel(omega_index=1, alpha_index=0)
+    t0 = time.perf_counter()
+    est.fit(u[:40], d[:40], u[40:50], d[40:50])
+    fit_s = time.perf_counter() - t0
+    est.predict(u[50:])
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        est.predict(u)
+        best = min(best, time.perf_counter() - t0)
+    return 50 * u.shape[1] / fit_s / 1e6, u.shape[0] * u.shape[1] / best / 1e6
 
 
 def accuracy(cycles: int = 400, seed: int = 0, n_epochs: int = 500):
