@@ -36,11 +36,11 @@ from pathlib import Path
 import numpy as np
 
 from .model.evaluate import cycle_errors, summarise
-from .model.multi import concat_cycle_sets, grid_scaling, interleaved_blocks
+from .model.multi import concat_cycle_sets, grid_scaling, multi_split
 from .model.workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
-           "concat_cycle_sets", "grid_scaling"]
+           "concat_cycle_sets", "grid_scaling", "model_configs", "multi_condition_data"]
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,9 @@ def plan(s: StudySettings) -> list:
     return jobs
 
 
-def _configs(s: StudySettings, inputs, hidden, seed, theta0):
+def model_configs(s: StudySettings, inputs, hidden, seed, theta0):
+    """(NarxConfig, RagdConfig) of a study job: ``hidden`` neurons (None: ``s.hidden``), weight
+    seed ``seed``, ``theta0`` the angle of each cycle's first sample (:func:`cycle_theta0_deg`)."""
     from .model.narx import NarxConfig
     from .model.ragd import RagdConfig
 
@@ -238,6 +240,32 @@ def _stability(curves: dict, bundle) -> dict:
             "max_abs_weight": float(max(np.abs(W).max(), np.abs(V).max()))}
 
 
+def multi_condition_data(sets, s: StudySettings, names=None):
+    """Training data of the multi-condition model (the "multi" job), from one CycleSet per grid point.
+
+    ``sets``: the recordings of ``s.grid_points``, in that order (``names``: how errors name
+    them, default "RPM rpm NM Nm"). Cycles ``0 .. grid_train_per_point-1`` of each train,
+    presented in blocks of ``block_cycles`` interleaved point by point; the next
+    ``grid_val_per_point`` cycles of each choose the epoch (together); every later cycle of
+    a point is unseen. Returns ``(ms, scaling)``: the
+    :class:`~crankpress.model.multi.MultiSplit` (``ms.cycles`` all points' cycles,
+    ``ms.split`` indices into them, ``ms.parts[i].test`` the unseen cycles of point ``i`` in
+    its own CycleSet) and the networks' input/target scaling over the training cycles
+    (:func:`~crankpress.model.multi.grid_scaling` by ``s.grid_velocity_scale``). Used by
+    ``crankpress study`` and ``crankpress demo`` alike, so both train the same model.
+    """
+    if len(sets) != len(s.grid_points):
+        raise ValueError(f"{len(sets)} recordings for {len(s.grid_points)} grid points")
+    names = list(names) if names is not None else [f"{rpm:g} rpm {nm:g} Nm" for rpm, nm in s.grid_points]
+    ms = multi_split(sets, n_train=s.grid_train_per_point, n_val=s.grid_val_per_point, gap=0,
+                     block_cycles=s.block_cycles, names=names)
+    inputs = MULTI[2]
+    train = ms.split.train
+    scaling = grid_scaling(input_arrays(ms.cycles, inputs)[train], ms.cycles.merged_bar[train], inputs,
+                           s.grid_velocity_scale)
+    return ms, scaling
+
+
 def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
     """Train one job and score it; returns plain data (picklable, JSON-able)."""
     from .process.dataset import load_cycles
@@ -253,21 +281,8 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
 
     if job.key == "multi":
         inputs, hidden = MULTI[2], None
-        sets, train, val, offset = [], [], [], 0
-        per, nv, blk = s.grid_train_per_point, s.grid_val_per_point, s.block_cycles
-        for rpm, nm in s.grid_points:
-            c = cycles_at(rpm, nm, GRID_DATA_SEED)
-            if per + nv >= len(c):
-                raise ValueError(f"{len(c)} cycles at {rpm:g}/{nm:g} cannot hold {per}+{nv} training/validation cycles")
-            sets.append(c)
-            train.append(offset + np.arange(per))
-            val.append(offset + np.arange(per, per + nv))
-            offset += len(c)
-        cs = concat_cycle_sets(sets)
-        split = Split(interleaved_blocks(train, blk), np.concatenate(val), np.zeros(0, dtype=int))
-        home = None
-        scaling = grid_scaling(input_arrays(cs, inputs)[split.train], cs.merged_bar[split.train], inputs,
-                               s.grid_velocity_scale)
+        ms, scaling = multi_condition_data([cycles_at(rpm, nm, GRID_DATA_SEED) for rpm, nm in s.grid_points], s)
+        cs, split, home = ms.cycles, ms.split, None
     else:
         _, inputs, hidden = ROWS[job.key]
         if job.key in PAPER_PROTOCOL:
@@ -280,7 +295,7 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
                       np.arange(s.test_from, len(cs)))
         home = tuple(s.train_point)
         scaling = None
-    narx, ragd = _configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
+    narx, ragd = model_configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
     bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling)
     phys = bundle.estimators.get("physical inverse")
     t_train = time.perf_counter() - t0
