@@ -1,14 +1,27 @@
 """``crankpress demo``: the whole mission, end to end on the simulated test bed.
 
-1. record an encoder coast-down and the test points on the simulated test bed;
+1. record an encoder coast-down and the test points on the simulated test bed (and the
+   operating map of the multi-condition model: four grid points and an unseen point
+   between them);
 2. calibrate the encoder from the coast-down;
-3. process every test point (calibrated kinematics, pegged pressures, cycle metrics);
-4. train the RAGD NARX network on velocity + acceleration at the first test point;
-5. score it on unseen cycles at every test point, beside the three baselines, and print
-   the table with the paper's figures for comparison;
-6. write a Rerun recording (and spawn the viewer where a display exists).
+3. process every recording (calibrated kinematics, pegged pressures, cycle metrics);
+4. train the RAGD NARX network on velocity + acceleration at the first test point (the
+   paper's single-point protocol);
+5. score it on unseen cycles at every test point, beside the baselines, and print the
+   table with the paper's figures for comparison;
+6. train the multi-condition model exactly as ``crankpress study`` trains its "multi" job
+   (1000/10, 1000/20, 2000/10, 2000/20: 30 training and 10 validation cycles each,
+   velocity scaled by the mean speed; :func:`crankpress.study.multi_condition_data`) and
+   score it at the unseen 1500 rpm 15 Nm, inside the trained range, beside the baselines
+   and the single-point model there, and on the unseen cycles of its trained points
+   (``--no-multi`` leaves this step out);
+7. write a Rerun recording (and spawn the viewer where a display exists).
 
-Recordings already present in the output folder are reused, never overwritten.
+Recordings already present in the output folder are reused, never overwritten. The
+multi-condition model's recordings are those of the study (simulator seed 0, 400 cycles
+each at effort normal), so with the default seed the demo's model and figures are those of
+the study's weight-seed-0 run on the same machine, bit for bit (``.ci/check_demo.py``
+compares them with the study's spread over weight seeds).
 """
 
 from __future__ import annotations
@@ -27,6 +40,18 @@ EFFORT = {  # epochs, cycles of the training point, cycles of the other points
 #: Training protocol, as in docs/results.md: 100 training cycles presented in rotating
 #: blocks of 10, the next 40 choose the best epoch, test cycles from 150 on.
 TRAIN_CYCLES, BLOCK_CYCLES, VAL_CYCLES, TEST_FROM = 100, 10, 40, 150
+#: Multi-condition model: epochs, cycles per grid-point recording, cycles of the unseen point.
+#: At "normal" the recordings are the study's (400 cycles: the simulator solves the
+#: operating point on the first min(cycles, 200) cycles, so only recordings of at least 200
+#: cycles share their first cycles with the study's), and so is the scoring.
+MULTI_EFFORT = {
+    "quick": (150, 200, 200),
+    "normal": (1000, 400, 400),
+    "thorough": (1500, 400, 400),
+}
+#: The unseen operating point inside the multi-condition model's range (the study's first
+#: grid test point).
+MULTI_TEST_POINT = (1500.0, 15.0)
 PAPER = {
     (1000.0, 10.0): "synth. accel. 5.3 % / 1.7 deg; measured accel. ~10 % / 2 deg",
     (1000.0, 20.0): "synth. accel. 7.7 % / 3.8 deg",
@@ -51,29 +76,43 @@ def add_demo(sub) -> None:
         description=(
             "Run crankpress end to end on the built-in simulated test bed: record an encoder "
             "coast-down and the test points, calibrate the encoder, process every point, train "
-            "the RAGD NARX network on crank velocity + acceleration at the first point, score it "
-            "on unseen cycles at every point beside the baselines (teacher-forced training, the "
-            "physical inverse, the average cycle), print the results with the paper's figures, "
-            "and write a Rerun view. Existing recordings in --out-dir are reused."
+            "the RAGD NARX network on crank velocity + acceleration at the first point (the paper's "
+            "single-point protocol), score it on unseen cycles at every point beside the baselines "
+            "(teacher-forced training, the physical inverse, the average cycle, the inverse model) "
+            "and print the results with the paper's figures. Then train a multi-condition model "
+            "over four operating points (1000/10, 1000/20, 2000/10, 2000/20 rpm/Nm, as the "
+            "\"multi\" job of `crankpress study`) and score it at the unseen 1500 rpm 15 Nm inside "
+            "that range, beside the baselines and the single-point model there, and on the unseen "
+            "cycles of its trained points. Write a Rerun view. Existing recordings and models in "
+            "--out-dir are reused; the results go to OUT_DIR/results.json."
         ),
         epilog=(
             "examples:\n"
-            "  crankpress demo                                   # about 3-5 minutes on 2 cores\n"
+            "  crankpress demo                                   # about 2-4 minutes on 2 cores\n"
+            "  crankpress demo --no-multi                        # the single-point model only\n"
             "  crankpress demo --effort quick --points 1000/10   # about a minute\n"
-            "  crankpress demo --points 1000/10 1000/20 1500/10 2000/10 --viewer spawn"
+            "  crankpress demo --points 1000/10 1000/20 1500/10 2000/10 --viewer spawn\n"
+            "\n"
+            "After `make demo`, `python .ci/check_demo.py` compares both models' figures with the\n"
+            "seed-to-seed spread of docs/results.md (effort normal)."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--points", type=_point, nargs="+", default=[(1000.0, 10.0), (1000.0, 20.0), (1500.0, 10.0)],
                    metavar="RPM/NM",
-                   help="test points; the model is trained at the first (default 1000/10 1000/20 1500/10)")
+                   help="test points; the single-point model is trained at the first (default 1000/10 1000/20 "
+                        "1500/10)")
     p.add_argument("--effort", choices=sorted(EFFORT), default="normal",
-                   help="epochs and cycles: quick, normal (default), thorough")
-    p.add_argument("--seed", type=int, default=RagdConfig.seed, help="simulator and weight seed (default %(default)s)")
+                   help="epochs and cycles of both models: quick, normal (default; the study's), thorough")
+    p.add_argument("--seed", type=int, default=RagdConfig.seed,
+                   help="simulator and weight seed (default %(default)s); the multi-condition model takes it as "
+                        "its weight seed, its recordings are the study's (simulator seed 0)")
     p.add_argument("--out-dir", type=Path, default=Path("recordings/demo"), help="where recordings and models go")
     p.add_argument("--viewer", nargs="+", metavar=("MODE", "ARG"), default=None,
                    help="spawn | connect [URL] | save FILE.rrd | none (default: save OUT_DIR/demo.rrd, "
                         "and spawn a viewer too where a display exists)")
+    p.add_argument("--no-multi", action="store_true",
+                   help="leave out the multi-condition model (its recordings, training and scoring)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_demo)
 
@@ -101,6 +140,10 @@ def _process_once(raw: Path, cal, quiet: bool) -> Path:
     return out
 
 
+def _raw_name(out: Path, rpm: float, nm: float, cycles: int, seed: int) -> Path:
+    return out / f"sim_{rpm:g}rpm_{nm:g}Nm_{cycles}c_seed{seed}.mcap"
+
+
 def run_demo(args) -> int:
     import numpy as np
 
@@ -111,23 +154,41 @@ def run_demo(args) -> int:
     from .model.workflow import Split, cycle_theta0_deg, evaluate, load_bundle, save_bundle, train_bundle
     from .process.calibration import EncoderCalibration, calibrate_recording
     from .process.dataset import load_cycles
+    from .study import GRID_DATA_SEED, StudySettings
 
     t_start = time.perf_counter()
     epochs, n_train_point, n_other = EFFORT[args.effort]
+    multi = not getattr(args, "no_multi", False)
+    n_steps = 7 if multi else 6
     out = args.out_dir
     out.mkdir(parents=True, exist_ok=True)
     points = list(dict.fromkeys(args.points))
-    print(f"== 1/6 record: coast-down and {len(points)} test points into {out}/")
+    grid = StudySettings().grid_points
+    m_epochs, m_cycles, m_test_cycles = MULTI_EFFORT[args.effort]
+    print(f"== 1/{n_steps} record: coast-down and {len(points)} test points"
+          + (f", and the multi-condition model's {len(grid)} grid points and unseen point" if multi else "")
+          + f" into {out}/")
     coast = out / "coastdown.mcap"
     _record_once(SimTestBed(mode="coast_down", seed=args.seed), coast, args.quiet)
     raws = []
     for i, (rpm, nm) in enumerate(points):
         cycles = n_train_point if i == 0 else n_other
-        path = out / f"sim_{rpm:g}rpm_{nm:g}Nm_{cycles}c_seed{args.seed}.mcap"
+        path = _raw_name(out, rpm, nm, cycles, args.seed)
         _record_once(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=cycles, seed=args.seed), path, args.quiet)
         raws.append(path)
+    grid_raws = []
+    if multi:  # the study's recordings: simulator seed GRID_DATA_SEED (the weights take --seed)
+        for (rpm, nm), cycles in [*((p, m_cycles) for p in grid), (MULTI_TEST_POINT, m_test_cycles)]:
+            path = _raw_name(out, rpm, nm, cycles, GRID_DATA_SEED)
+            if path in raws:  # a test point recorded just now (seed 0, the same length)
+                print(f"  {path.name} is a grid point too")
+                grid_raws.append(path)
+                continue
+            _record_once(SimTestBed(speed_rpm=rpm, load_nm=nm, cycles=cycles, seed=GRID_DATA_SEED), path,
+                         args.quiet)
+            grid_raws.append(path)
 
-    print("== 2/6 calibrate the encoder from the coast-down")
+    print(f"== 2/{n_steps} calibrate the encoder from the coast-down")
     cal_path = out / "encoder.json"
     if cal_path.exists():
         cal = EncoderCalibration.load(cal_path)
@@ -138,11 +199,20 @@ def run_demo(args) -> int:
         err = cal.mark_deg - np.arange(cal.ppr)
         print(f"  {cal_path}: mark errors {err.std():.4f} deg RMS from {cal.revolutions_used} revolutions")
 
-    print("== 3/6 process")
-    processed = [_process_once(r, cal, args.quiet) for r in raws]
-    sets = [load_cycles(p) for p in processed]
+    print(f"== 3/{n_steps} process")
+    loaded = {}
 
-    print(f"== 4/6 train RAGD on velocity + acceleration at {points[0][0]:g} rpm {points[0][1]:g} Nm ({epochs} epochs)")
+    def process_and_load(raw):
+        if raw not in loaded:
+            p = _process_once(raw, cal, args.quiet)
+            loaded[raw] = (p, load_cycles(p))
+        return loaded[raw]
+
+    processed, sets = zip(*[process_and_load(r) for r in raws])
+    grid_data = [process_and_load(r) for r in grid_raws]
+
+    print(f"== 4/{n_steps} train RAGD on velocity + acceleration at {points[0][0]:g} rpm {points[0][1]:g} Nm "
+          f"({epochs} epochs)")
     train_cs = sets[0]
     split = Split(np.arange(TRAIN_CYCLES), np.arange(TRAIN_CYCLES, TRAIN_CYCLES + VAL_CYCLES),
                   np.arange(TEST_FROM, len(train_cs)))
@@ -163,7 +233,7 @@ def run_demo(args) -> int:
     print(f"  (trained on cycles 0-{TRAIN_CYCLES - 1} in blocks of {BLOCK_CYCLES}, epoch chosen on cycles "
           f"{TRAIN_CYCLES}-{TRAIN_CYCLES + VAL_CYCLES - 1}, scored from cycle {TEST_FROM} on)")
 
-    print("== 5/6 evaluate on unseen cycles")
+    print(f"== 5/{n_steps} evaluate on unseen cycles")
     tables = []
     for (rpm, nm), cs in zip(points, sets):
         index = split.test if cs is train_cs else np.arange(len(cs))
@@ -177,21 +247,115 @@ def run_demo(args) -> int:
         if (rpm, nm) in PAPER:
             print(f"  paper at this point: {PAPER[(rpm, nm)]}")
     results = {"effort": args.effort, "seed": args.seed, "epochs": epochs,
-                "best_epoch": bundle.curves.get("ragd_best_epoch"),
-                "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": summaries}
-                           for (rpm, nm), n, summaries in tables]}
+               "best_epoch": bundle.curves.get("ragd_best_epoch"),
+               "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": summaries}
+                          for (rpm, nm), n, summaries in tables]}
+    print("\npaper's target: Pmax within 4 %, angle of Pmax within +-2 deg; COV of Pmax here ~9 %, so the "
+          "average cycle already scores ~7-8 % with no cycle-by-cycle information")
+
+    if multi:
+        print(f"\n== 6/{n_steps} multi-condition model: RAGD on velocity + acceleration over "
+              f"{' '.join(f'{r:g}/{n:g}' for r, n in grid)} rpm/Nm ({m_epochs} epochs)")
+        results["multi"] = _multi_stage(args, out, grid, grid_data, m_epochs, bundle, points[0])
+
     from .recording.output import atomic_output
 
     with atomic_output(out / "results.json", overwrite=True, what="the demo's results") as tmp:
         tmp.write_text(json.dumps(results, indent=1))
-    print("\npaper's target: Pmax within 4 %, angle of Pmax within +-2 deg; COV of Pmax here ~9 %, so the "
-          "average cycle already scores ~7-8 % with no cycle-by-cycle information")
 
-    print("\n== 6/6 view")
+    print(f"\n== {n_steps}/{n_steps} view")
     _view(args, out, processed[0], bundle, train_cs, split)
     print(f"\ndone in {time.perf_counter() - t_start:.0f} s; results in {out / 'results.json'}; compare "
-          "docs/results.md (seed-to-seed spread); docs/tutorial.md has the same steps one by one")
+          "docs/results.md (seed-to-seed spread; `python .ci/check_demo.py` after `make demo`); "
+          "docs/tutorial.md has the same steps one by one")
     return 0
+
+
+def _ragd_line(summary: dict) -> str:
+    return (f"{summary['pmax_err_pct']['mean_abs']:.2f} % / {summary['theta_err_deg']['mean_abs']:.2f} deg / "
+            f"r {summary['pmax_corr']:.3f}")
+
+
+def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_at) -> dict:
+    """Train (or reuse) the study's multi-condition model and score it; returns its results.
+
+    ``grid_data``: (processed path, CycleSet) of every grid point, then of the unseen point;
+    ``single``: the single-point bundle (trained at ``single_at``), scored at the unseen point too.
+    """
+    from dataclasses import replace
+
+    import numpy as np
+
+    from .cli.model import _progress_bar
+    from .model.evaluate import format_table
+    from .model.multi import VALIDITY_KEY, validity_range
+    from .model.workflow import cycle_theta0_deg, evaluate, load_bundle, save_bundle, train_bundle
+    from .study import GRID_DATA_SEED, MULTI, StudySettings, model_configs, multi_condition_data
+
+    s = replace(StudySettings(), epochs=epochs)
+    paths, sets = [p for p, _ in grid_data[:len(grid)]], [c for _, c in grid_data[:len(grid)]]
+    test_path, test_cs = grid_data[len(grid)]
+    inputs = MULTI[2]
+    ms, scaling = multi_condition_data(sets, s, names=[p.name for p in paths])
+    model_path = out / f"model_multi_{args.effort}.json"
+    if model_path.exists():
+        bundle = load_bundle(model_path)
+        print(f"  reusing {model_path} (delete it to train anew)")
+    else:
+        narx, ragd = model_configs(s, inputs, None, args.seed, cycle_theta0_deg(ms.cycles))
+        recs = [{"recording": p.name, "test_point": c.metadata.get("test_point", {}),
+                 **{f"{k}_cycles": [int(n) for n in c.cycles[getattr(part, k)]] for k in ("train", "val", "test")}}
+                for p, c, part in zip(paths, sets, ms.parts)]
+        prov = {"recording": ", ".join(p.name for p in paths), "recordings": recs,
+                VALIDITY_KEY: validity_range(sets, [part.train for part in ms.parts], sets[0].engine)}
+        bundle = train_bundle(ms.cycles, inputs, ms.split, narx=narx, ragd=ragd, scaling=scaling,
+                              progress=_progress_bar(epochs, args.quiet), provenance=prov)
+        for k in ("train_cycles", "val_cycles", "test_cycles"):  # per recording in "recordings"
+            bundle.provenance.pop(k)
+        save_bundle(model_path, bundle)
+        print(f"  best epoch {bundle.curves['ragd_best_epoch']} of {epochs}; wrote {model_path}")
+    print(f"  (cycles 0-{s.grid_train_per_point - 1} of each point trained in blocks of {s.block_cycles} "
+          f"interleaved point by point, epoch chosen on cycles {s.grid_train_per_point}-"
+          f"{s.grid_train_per_point + s.grid_val_per_point - 1} of each, velocity scaled by the mean speed; "
+          f"recordings at simulator seed {GRID_DATA_SEED}, weight seed {args.seed}: the study's \"multi\" job)")
+
+    trained = " ".join(f"{r:g}/{n:g}" for r, n in grid)
+    rpm, nm = MULTI_TEST_POINT
+    scored = [((rpm, nm), test_cs, np.arange(len(test_cs)), "all cycles (recording not trained on)")]
+    scored += [(tuple(p), c, part.test, "unseen cycles of a trained point")
+               for p, c, part in zip(grid, sets, ms.parts)]
+    points = []
+    for (r, n), cs, index, scope in scored:
+        summaries, _ = evaluate(bundle, cs, index)
+        points.append({"rpm": float(r), "nm": float(n), "n_cycles": int(len(index)), "scope": scope,
+                       "summaries": summaries})
+    unseen = points[0]
+    single_summ, _ = evaluate(single, test_cs, np.arange(len(test_cs)))
+    print(f"\nmulti-condition model (trained at {trained}) at unseen {rpm:g} rpm {nm:g} Nm, "
+          f"{unseen['n_cycles']} cycles (all; recording never trained on, inside the trained range)")
+    print(format_table(unseen["summaries"], "text"))
+    print(f"\nsingle-point model (trained at {single_at[0]:g}/{single_at[1]:g} only, as in the paper) at the same "
+          f"{rpm:g} rpm {nm:g} Nm")
+    print(format_table(single_summ, "text"))
+    print("\nmulti-condition model on the unseen cycles of its trained points "
+          "(RAGD mean |Pmax err| / mean |angle err| / Pmax correlation; average cycle beside)")
+    for p in points[1:]:
+        print(f"  {p['rpm']:g} rpm {p['nm']:g} Nm, {p['n_cycles']} cycles: RAGD {_ragd_line(p['summaries']['RAGD'])}"
+              f"; average cycle {p['summaries']['average cycle']['pmax_err_pct']['mean_abs']:.2f} % / "
+              f"{p['summaries']['average cycle']['theta_err_deg']['mean_abs']:.2f} deg")
+    m_err, s_err = (x["RAGD"]["pmax_err_pct"]["mean_abs"] for x in (unseen["summaries"], single_summ))
+    print(f"\n  at {rpm:g}/{nm:g}: multi-condition RAGD {_ragd_line(unseen['summaries']['RAGD'])}; single-point "
+          f"RAGD {_ragd_line(single_summ['RAGD'])}"
+          + ("; one operating point does not teach the network how the pressure trace changes with speed "
+             "and load, a map of them does" if s_err > m_err else ""))
+    return {"grid_points": [list(p) for p in grid], "data_seed": GRID_DATA_SEED, "seed": args.seed,
+            "recordings": [p.name for p in paths], "unseen_recording": test_path.name,
+            "epochs": epochs, "best_epoch": bundle.curves.get("ragd_best_epoch"),
+            "n_train": int(len(ms.split.train)), "n_val": int(len(ms.split.val)),
+            "recording_cycles": [len(c) for c in sets],
+            "points": points,
+            "single_point_model": {"trained_at": list(single_at), "rpm": rpm, "nm": nm, "n_cycles": int(len(test_cs)),
+                                   "scope": "all cycles (recording not trained on)", "summaries": single_summ}}
 
 
 def _view(args, out: Path, processed: Path, bundle, cs, split) -> None:
