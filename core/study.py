@@ -148,8 +148,9 @@ def recording_points(s: StudySettings, engine: str = "default") -> list:
     return out
 
 
-def pipeline_fingerprint(calibration_file) -> str:
-    """Short hash of the processing code (``crankpress.process`` sources) and the calibration.
+def pipeline_fingerprint(calibration_file, engine_file=None) -> str:
+    """Short hash of the processing code (``crankpress.process`` sources), the calibration
+    and the engine description used (if any).
 
     Part of the processed file names, so a changed pipeline gets fresh processed files
     instead of silently reusing ones made by older code (nothing is overwritten).
@@ -163,7 +164,54 @@ def pipeline_fingerprint(calibration_file) -> str:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     h.update(Path(calibration_file).read_bytes())
+    if engine_file is not None:
+        h.update(Path(engine_file).read_bytes())
     return h.hexdigest()[:8]
+
+
+#: Motored run of an engine whose index is not at TDC (the TDC offset comes from it).
+MOTORED_RPM, MOTORED_CYCLES = 1000.0, 40
+
+
+def index_guess_deg(engine: str) -> float:
+    """What a test-bed engineer knows of the index position before measuring it: the
+    simulator's true index-to-TDC angle rounded to 5 deg (the windows of the TDC search
+    are centred there; the offset itself is measured)."""
+    return 5.0 * round(sim_config(engine).encoder.index_angle_deg / 5.0)
+
+
+def engine_description(work: Path, engine: str, calibration):
+    """The engine description a user would write for a study engine, the TDC offset measured.
+
+    An engine whose index lies at its TDC needs none (None: the recordings' own metadata
+    are right). For the others, as on a test bed: record motored cycles, find the offset by
+    :func:`crankpress.process.tdc.find_tdc_offset` (``crankpress tdc``), write it with the
+    recording's geometry into ``work/engine.toml`` (kept and reused, never overwritten).
+    """
+    import dataclasses
+
+    from .acquire.capture import record
+    from .acquire.sim.testbed import SimTestBed
+    from .engine import EngineDescription, load_engine
+    from .process.tdc import find_tdc_offset
+    from .recording.output import atomic_output
+    from .recording.reader import open_recording
+
+    cfg = sim_config(engine)
+    if cfg.encoder.index_angle_deg == 0.0:
+        return None
+    path = work / "engine.toml"
+    if not path.exists():
+        motored = work / f"motored_{MOTORED_RPM:g}rpm_{MOTORED_CYCLES}c.mcap"
+        if not motored.exists():
+            _write_new(motored, lambda p: record(SimTestBed(cfg, mode="motored", speed_rpm=MOTORED_RPM,
+                                                           cycles=MOTORED_CYCLES), p, progress=False))
+        res = find_tdc_offset(motored, calibration=calibration, expected_offset_deg=index_guess_deg(engine))
+        desc = EngineDescription.from_metadata(open_recording(motored).metadata["engine"], origin=str(path))
+        desc = dataclasses.replace(desc, tdc_offset_deg=round(float(res.offset_deg), 3), name=f"study engine {engine}")
+        with atomic_output(path, what="an engine description") as tmp:
+            tmp.write_text(desc.to_toml())
+    return load_engine(path)
 
 
 def engine_work_dir(s: StudySettings, engine: str) -> Path:
@@ -191,7 +239,8 @@ def prepare_recordings(s: StudySettings, progress=None, engine: str = "default")
     if not enc.exists():
         _write_new(enc, lambda p: calibrate_recording(coast).save(p))
     cal = EncoderCalibration.load(enc)
-    fp = pipeline_fingerprint(enc)
+    desc = engine_description(work, engine, cal)
+    fp = pipeline_fingerprint(enc, None if desc is None else work / "engine.toml")
     out = {}
     for rpm, nm, seed in recording_points(s, engine):
         stem = _tp_stem(rpm, nm, seed, s.cycles)
@@ -200,7 +249,8 @@ def prepare_recordings(s: StudySettings, progress=None, engine: str = "default")
             _write_new(raw, lambda p, rpm=rpm, nm=nm, seed=seed: record(
                 SimTestBed(cfg, speed_rpm=rpm, load_nm=nm, cycles=s.cycles, seed=seed), p, progress=False))
         if not proc.exists():
-            _write_new(proc, lambda p, raw=raw: process_recording(raw, p, calibration=cal, progress=False))
+            _write_new(proc, lambda p, raw=raw: process_recording(raw, p, calibration=cal, progress=False,
+                                                                  engine=desc))
         out[(rpm, nm, seed)] = str(proc)
         if progress:
             progress(f"{'' if engine == 'default' else f'engine {engine} '}{rpm:g} rpm {nm:g} Nm seed {seed}")
@@ -421,7 +471,7 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
                     bar.update(1)
     study = {"settings": asdict(s), "results": out, "recordings_s": t_rec,
              "processed_files": sorted(Path(p).name for p in paths["default"].values()),
-             "engines": {e: {"label": engine_label(e), "sim_config": SIM_ENGINES[e]} for e in engines},
+             "engines": {e: _engine_info(s, e) for e in engines},
              "total_s": time.perf_counter() - t0, "machine": _machine()}
     text = write_report(study)
     from .recording.output import atomic_outputs
@@ -433,6 +483,19 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
     if log:
         log(summary_text(study))
     return study
+
+
+def _engine_info(s: StudySettings, engine: str) -> dict:
+    """Report data of an engine: label, simulator settings, and the TDC offset measured."""
+    info = {"label": engine_label(engine), "sim_config": SIM_ENGINES[engine],
+            "index_angle_deg": sim_config(engine).encoder.index_angle_deg}
+    path = engine_work_dir(s, engine) / "engine.toml"
+    if path.exists():
+        from .engine import load_engine
+
+        info["tdc_offset_deg"] = load_engine(path).tdc_offset_deg
+        info["index_guess_deg"] = index_guess_deg(engine)
+    return info
 
 
 def _machine() -> str:
@@ -703,6 +766,14 @@ def _map_tables(study) -> str:
             L.append("Simulator settings that differ from the built-in test bed: "
                      + "; ".join(f"{sec}: " + ", ".join(f"{k} = {v}" for k, v in vals.items())
                                  for sec, vals in info["sim_config"].items()) + ".\n")
+        if "tdc_offset_deg" in info:
+            L.append(f"The index lies {info['index_angle_deg']:g} deg after the firing TDC of cylinder 1 (simulator "
+                     f"truth). As on a test bed, the study measured it: {MOTORED_CYCLES} motored cycles at "
+                     f"{MOTORED_RPM:g} rpm, `crankpress tdc`'s thermodynamic loss-angle method (windows centred on "
+                     f"a first guess of {info['index_guess_deg']:g} deg) gave tdc_offset_deg = "
+                     f"{info['tdc_offset_deg']:.3f} (error {info['tdc_offset_deg'] - info['index_angle_deg']:+.3f} "
+                     "deg); every recording of this engine was processed with that engine description "
+                     "(`engine.toml` in its work folder).\n")
         L.append(f"Weight seeds {', '.join(str(sd) for sd, _ in runs)}; each cell: mean over the seeds (min .. max). "
                  "Points in *italics* are unseen operating points (all cycles of recordings never trained on); "
                  "the others are unseen cycles of the trained points.\n")

@@ -132,12 +132,27 @@ def test_check_demo_passes_on_the_studys_own_figures(tmp_path):
     assert "multi-condition" in out.stdout and "WORSE" not in out.stdout
 
 
-@pytest.mark.parametrize("figure,value", [(("pmax_err_pct", "mean_abs"), 5.0), (("theta_err_deg", "mean_abs"), 4.0),
-                                          (("pmax_corr",), 0.95)])
-def test_check_demo_fails_when_the_multi_model_leaves_the_spread(tmp_path, figure, value):
-    demo = _agreeing_demo(_study())
-    ragd = _at(demo, MULTI_TEST_POINT)
-    target = ragd
+@pytest.mark.parametrize("figure,worse", [(("pmax_err_pct", "mean_abs"), +1.0), (("theta_err_deg", "mean_abs"), +0.5),
+                                          (("pmax_corr",), -0.02)])
+def test_check_demo_fails_when_the_multi_model_leaves_the_spread(tmp_path, figure, worse):
+    """A figure beyond the study's worst seed by more than the stated widening fails."""
+    study = _study()
+    script = runpy.run_path(str(CHECK))
+    name = {"pmax_err_pct": "mean |Pmax error| %", "theta_err_deg": "mean |angle error| deg",
+            "pmax_corr": "Pmax correlation"}[figure[0]]
+
+    def get(sm):
+        for k in figure:
+            sm = sm[k]
+        return sm
+
+    values = [get(next(r for r in j["results"] if (r["rpm"], r["nm"]) == MULTI_TEST_POINT)["summaries"]["RAGD"])
+              for j in study["results"]
+              if j["job"]["key"] == "multi" and j["job"].get("engine", "default") == "default"]
+    pad = script["WIDEN"] * (max(values) - min(values)) + script["MARGIN"][name]
+    value = (max(values) + pad if worse > 0 else min(values) - pad) + worse
+    demo = _agreeing_demo(study)
+    target = _at(demo, MULTI_TEST_POINT)
     for k in figure[:-1]:
         target = target[k]
     target[figure[-1]] = value
@@ -154,7 +169,8 @@ def test_check_demo_tolerance_is_stated_and_bounded(tmp_path):
               if j["job"]["key"] == "multi" and j["job"].get("engine", "default") == "default"]
     script = runpy.run_path(str(CHECK))  # its constants (main runs only as __main__)
     hi = max(values) + script["WIDEN"] * (max(values) - min(values)) + script["MARGIN"]["mean |Pmax error| %"]
-    assert 0 < script["WIDEN"] <= 0.5 and hi < 4.0  # a tolerance, not a blank cheque
+    # a tolerance, not a blank cheque: at most half the spread's width and half a percent beyond the worst seed
+    assert 0 < script["WIDEN"] <= 0.5 and hi <= max(values) + 0.5 * (max(values) - min(values)) + 0.5
     for v, code in ((hi - 0.01, 0), (hi + 0.01, 1)):
         demo = _agreeing_demo(study)
         _at(demo, MULTI_TEST_POINT)["pmax_err_pct"]["mean_abs"] = v

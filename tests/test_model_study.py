@@ -93,7 +93,8 @@ def test_seed_spread_and_raw_numbers(report):
     # recordings are reused, never overwritten
     files = sorted((d / "rec").glob("*.mcap"))
     assert len(files) == 1 + 2 * len(recording_points(s))
-    assert len(list((d / "rec" / "engine_b").glob("*.mcap"))) == 1 + 2 * len(recording_points(s, "b"))
+    # coast-down, motored run (its TDC offset), every point raw and processed
+    assert len(list((d / "rec" / "engine_b").glob("*.mcap"))) == 2 + 2 * len(recording_points(s, "b"))
     mtimes = [f.stat().st_mtime_ns for f in files]
     from crankpress.study import prepare_recordings
 
@@ -117,6 +118,30 @@ def test_second_engine_is_another_engine(report):
     cal_b = EncoderCalibration.load(d / "rec" / "engine_b" / "encoder.json")
     assert abs(cal_a.mark_deg - cal_b.mark_deg).max() > 0.02  # another encoder's pattern
     assert {r["job"]["engine"] for r in raw["results"] if r["job"]["key"] == "multi"} == {"default", "b"}
+
+
+def test_second_engine_is_processed_with_its_measured_tdc_offset(report):
+    """Its index lies 17 deg after TDC: the study measures the offset from motored cycles and
+    processes with it, so Pmax lies after TDC and the IMEP is that of a loaded engine."""
+    import numpy as np
+
+    from crankpress.engine import load_engine
+    from crankpress.process.dataset import load_cycles
+
+    d, text, raw = report
+    truth = SIM_ENGINES["b"]["encoder"]["index_angle_deg"]
+    desc = load_engine(d / "rec" / "engine_b" / "engine.toml")
+    assert abs(desc.tdc_offset_deg - truth) < 0.2
+    assert raw["engines"]["b"]["tdc_offset_deg"] == pytest.approx(desc.tdc_offset_deg)
+    assert f"tdc_offset_deg = {desc.tdc_offset_deg:.3f}" in text
+    a = load_cycles(next((d / "rec").glob("tp_1000rpm_10Nm_seed0_*_processed_*.mcap")))
+    b = load_cycles(next((d / "rec" / "engine_b").glob("tp_1000rpm_10Nm_seed0_*_processed_*.mcap")))
+    assert "--engine engine.toml" in b.metadata["provenance"]["engine"]
+    theta_a, theta_b = (np.nanmean(c.metrics["theta_pmax_deg"]) for c in (a, b))
+    assert 5.0 < theta_b < 20.0 and abs(theta_b - theta_a) < 8.0  # not shifted by the 17 deg index
+    imep_a, imep_b = (np.nanmean(c.metrics["imep_net_bar"]) for c in (a, b))
+    # the same 10 Nm from a smaller engine: a somewhat higher net IMEP, not a negative one
+    assert 0.9 * imep_a < imep_b < 1.4 * imep_a
 
 
 def test_issue16_acceptance_rows_follow_the_numbers(report):

@@ -422,13 +422,17 @@ def add_study(sub) -> None:
             "process, train and score the paper's study: synthesised acceleration with 8 and 24 hidden "
             "neurons, processed acceleration, velocity, velocity + acceleration, each trained at 1000 rpm "
             "10 Nm and tested at 1000/10 (unseen cycles), 1000/20 and 1500/10; a multi-condition model "
-            "trained on a grid of speeds and loads and tested between them; the seed-to-seed spread of "
-            "the key rows. Every row shows RAGD beside teacher forcing, the physical inverse and the "
-            "average cycle. Writes a markdown report (and its raw numbers as JSON beside it)."
+            "trained on a grid of speeds and loads and tested between them, on the built-in engine and on "
+            "a second simulated engine (other geometry, inertia, encoder pattern, index 17 deg after TDC, "
+            "its offset measured from motored cycles as `crankpress tdc` does); the seed-to-seed spread of "
+            "the key rows. Every row shows RAGD beside teacher forcing, the physical inverse, the "
+            "average cycle and the inverse model. Writes a markdown report (and its raw numbers as JSON "
+            "beside it) with an acceptance row per target, met or not."
         ),
         epilog=(
             "examples:\n"
-            "  crankpress study                      # the full study, ~13 min on 2 cores\n"
+            "  crankpress study                      # the full study, ~12 min on 2 cores\n"
+            "  crankpress study --engines default    # without the second engine, ~10 min\n"
             "  crankpress study --quick -o /tmp/r.md --work-dir /tmp/study   # smoke test, seconds"
         ),
     )
