@@ -31,6 +31,8 @@ INPUTS = {
     "alpha": ("alpha_rad_s2", "alpha_rad_s2"),
     "omega": ("omega_rad_s", "omega_rad_s"),
     "alpha_synth": ("synthesised_alpha_rad_s2", "alpha_synth_rad_s2"),
+    "phase_sin": ("firing_phase_sin", "firing_phase_sin"),
+    "phase_cos": ("firing_phase_cos", "firing_phase_cos"),
 }
 METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model")
 

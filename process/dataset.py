@@ -104,6 +104,23 @@ class CycleSet:
         prov = {**self.metadata.get("provenance", {}), "engine": note}
         return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(), "provenance": prov})
 
+    def firing_local_deg(self) -> np.ndarray:
+        """Crank angle of every sample from the nearest firing TDC of any cylinder of the engine,
+        deg, in ``[-w/2, w/2)`` with ``w`` = :attr:`owner_window_deg`; shape (n, N). Where in
+        its firing interval a sample lies: known from the encoder, independent of the pressure."""
+        tdc = np.asarray(self.engine_firing_tdc_deg, dtype=np.float64)
+        d = (self.theta_deg[..., None] - tdc + 360.0) % 720.0 - 360.0  # (n, N, n_cyl) in [-360, 360)
+        return np.take_along_axis(d, np.abs(d).argmin(axis=-1)[..., None], axis=-1)[..., 0]
+
+    def firing_phase_sin(self) -> np.ndarray:
+        """``sin(2 pi local / w)`` of :meth:`firing_local_deg`, (n, N): a network input that says
+        where in the firing interval a sample lies (0 at each firing TDC, periodic in w)."""
+        return np.sin(2.0 * np.pi * self.firing_local_deg() / self.owner_window_deg)
+
+    def firing_phase_cos(self) -> np.ndarray:
+        """``cos(2 pi local / w)`` of :meth:`firing_local_deg`, (n, N): 1 at each firing TDC."""
+        return np.cos(2.0 * np.pi * self.firing_local_deg() / self.owner_window_deg)
+
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
         """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N),
         with the recording's engine (geometry, corrected firing TDCs, crankcase pressure)."""

@@ -316,3 +316,30 @@ def test_four_cylinders_firing_1_3_4_2():
     out = list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
     for c, (bias, pmax, imep) in _errors(out, _truth(blocks), n_cyl=4).items():
         assert abs(bias) < 0.1 and pmax < 0.002 and imep < 0.005, (c, bias, pmax, imep)
+
+
+@pytest.mark.parametrize("n_cyl,tdc", [(3, (0.0, 240.0, 480.0)), (4, (0.0, 180.0, 540.0, 360.0)),
+                                       (2, (0.0, 270.0))])
+def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
+    """The phase inputs (model input names phase_sin / phase_cos): angle from the nearest firing
+    TDC of any cylinder, against a brute-force loop over the samples; the window is 720 / n."""
+    from crankpress.model.workflow import input_arrays
+    from crankpress.process.dataset import CycleSet
+
+    theta = -90.0 + 0.5 * np.arange(2 * 1440, dtype=np.float64).reshape(2, 1440) + 720.0 * 3
+    z = np.zeros_like(theta)
+    meta = {"engine": {"bore_m": 0.08, "stroke_m": 0.08, "conrod_m": 0.14, "compression_ratio": 10.0,
+                       "n_cylinders": n_cyl, "firing_tdc_deg": list(tdc)}}
+    cs = CycleSet(np.arange(2), theta, z, z, z, np.zeros((2, 1440, n_cyl)), {}, metadata=meta)
+    local = cs.firing_local_deg()
+    for (i, j), th in np.ndenumerate(theta[:, ::97]):
+        expect = min((((th - t + 360.0) % 720.0) - 360.0 for t in tdc), key=abs)
+        assert local[i, j * 97] == pytest.approx(expect, abs=1e-9), th
+    w = 720.0 / n_cyl
+    assert cs.owner_window_deg == w
+    u = input_arrays(cs, ("phase_sin", "phase_cos"))
+    np.testing.assert_allclose(u[..., 0], np.sin(2 * np.pi * local / w), atol=1e-12)
+    np.testing.assert_allclose(u[..., 1], np.cos(2 * np.pi * local / w), atol=1e-12)
+    at_tdc = np.isclose(local, 0.0)
+    assert at_tdc.sum() == 2 * n_cyl  # every firing TDC of the two cycles lies on the 0.5-deg grid
+    assert np.allclose(u[..., 1][at_tdc], 1.0)

@@ -66,7 +66,8 @@ def add_train(sub) -> None:
                         "--val-cycles cycles join the validation cycles that choose the epoch (default: none)")
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
-                        "(synthesised from measured pressure); default alpha,omega")
+                        "(synthesised from measured pressure), phase_sin and phase_cos (where in the firing "
+                        "interval a sample lies, from the crank angle; docs/model.md); default alpha,omega")
     p.add_argument("--hidden", type=int, default=NarxConfig.n_hidden, help="hidden neurons (default %(default)s)")
     p.add_argument("--input-delay", type=int, default=NarxConfig.input_delay,
                    help="input delays d (default %(default)s)")
