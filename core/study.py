@@ -533,22 +533,6 @@ PAPER_TABLE = """\
 * (The paper's "mean Pmax err" is read here as our mean of |error|; its 2s as our 2 sigma.)
 """
 
-#: Why issue 16's items are not all met (the measurements behind it: docs/model.md,
-#: *The multi-condition model* and *Unfinished*).
-WHY_NOT_MET = """\
-Where a row says **no**: the multi-condition RAGD network reaches 1-4 % on Pmax between the
-trained speeds, where the inverse model fails (it fits one regression per angle window over
-the pooled speeds and cannot interpolate in speed: 80-100 % at 1500 rpm), but at the
-trained points it stays at 2-4 % and 1-2 deg, where the inverse model, fitted on those very
-points, reaches 1-1.5 % and 0.4-0.6 deg. The network's angle error is mostly spread, not
-bias: one closed-loop network of 24 hidden units, trained online over 120 cycles of four
-points, places the peak within a degree or two but not within the 0.5 deg the inverse
-model's direct per-angle regression gives. The net IMEP error of the reconstructed window
-is larger still where the trace is offset over the expansion stroke. docs/model.md records
-what was tried (scalings, held-out epoch choice, ensembles, denser grids, rates) and what
-is left.
-"""
-
 _COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"),
          ("Pmax bias %", "pmax_err_pct", "mean", "{:+.2f}"),
          ("2s Pmax %", "pmax_err_pct", "two_sigma", "{:.2f}"),
@@ -729,6 +713,52 @@ def map_acceptance(study) -> list:
     return rows
 
 
+def why_not_met(study) -> str:
+    """The paragraph under issue 16's acceptance rows: the measured ranges behind a **no**
+    (RAGD and the inverse model at the trained and the unseen points), and where the
+    reasons are measured (docs/model.md)."""
+    s = study["settings"]
+    trained = [tuple(p) for p in s["grid_points"]]
+    unseen = inside_points(s)
+
+    def rng(engine, pts, method, key):
+        v = [_val(_result_at(jr, *p)["summaries"][method], key, "mean_abs") for _, jr in _multi_runs(study, engine)
+             for p in pts]
+        v = [x for x in v if np.isfinite(x)]
+        if not v:
+            return "-"
+        return f"{min(v):.2f}" if f"{min(v):.2f}" == f"{max(v):.2f}" else f"{min(v):.2f}-{max(v):.2f}"
+
+    parts = []
+    for engine in _engines(s):
+        if not _multi_runs(study, engine):
+            continue
+        f = {(m, w, k): rng(engine, pts, m, k) for m in ("RAGD", "inverse model")
+             for w, pts in (("trained", trained), ("unseen", unseen))
+             for k in ("pmax_err_pct", "theta_err_deg", "imep_err_pct")}
+        parts.append(f"engine {engine}: RAGD {f['RAGD', 'unseen', 'pmax_err_pct']} % / "
+                     f"{f['RAGD', 'unseen', 'theta_err_deg']} deg at the unseen point(s), "
+                     f"{f['RAGD', 'trained', 'pmax_err_pct']} % / {f['RAGD', 'trained', 'theta_err_deg']} deg at the "
+                     f"trained points (net IMEP {f['RAGD', 'trained', 'imep_err_pct']} %); the inverse model "
+                     f"{f['inverse model', 'unseen', 'pmax_err_pct']} % / "
+                     f"{f['inverse model', 'unseen', 'theta_err_deg']} deg and "
+                     f"{f['inverse model', 'trained', 'pmax_err_pct']} % / "
+                     f"{f['inverse model', 'trained', 'theta_err_deg']} deg (net IMEP "
+                     f"{f['inverse model', 'trained', 'imep_err_pct']} %)")
+    return ("Where a row says **no** (mean of |error| per seed and point, the range over the weight seeds and "
+            "points): " + "; ".join(parts) + ". So between the trained speeds RAGD's Pmax is far better than "
+            "either baseline's (the inverse model, one regression per angle window over the pooled speeds, cannot "
+            "interpolate in speed; the average cycle carries no cycle-by-cycle information), but its angle of "
+            "Pmax is not reliably better than the average cycle's; at the trained points the inverse model, "
+            "fitted on those very points, is far better on every figure. RAGD's errors are mostly spread from "
+            "weight seed to weight seed and point to point, not one bias: the closed-loop network places the peak "
+            "within one to a few degrees, and over the compression stroke of some points its trace is several bar "
+            "off, which is what its net IMEP error measures. docs/model.md (*Issue 16: one model across the map*) "
+            "records what was tried (inputs that say the crank angle, more neurons, longer delays, more epochs, "
+            "another rate, more training cycles; earlier: scalings, held-out epoch choice, ensembles, denser "
+            "grids) and what is left.\n")
+
+
 def _result_points(runs) -> list:
     return [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
 
@@ -896,7 +926,7 @@ def write_report(study) -> str:
         for crit, val, ok in rows16:
             L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
         L.append("")
-        L.append(WHY_NOT_MET)
+        L.append(why_not_met(study))
 
     L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, "
              "mean |Pmax err| % / mean |theta err| deg / corr Pmax / mean |IMEP err| % / mean |MFB50 err| deg\n")
