@@ -179,7 +179,7 @@ def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
     reasons = []
     if not validity:
         return flags, reasons
-    lo, hi = validity["speed_rpm"]
+    lo, hi = validity["speed_rpm"]  # checked by validity_of
     rpm = cycle_speed_rpm(cs)
     bad = (rpm < lo * (1.0 - SPEED_MARGIN)) | (rpm > hi * (1.0 + SPEED_MARGIN))
     if bad.any():
@@ -195,9 +195,30 @@ def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
     return flags, reasons
 
 
+def _pair(v) -> bool:
+    return (isinstance(v, (list, tuple)) and len(v) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+            and v[0] <= v[1])
+
+
 def validity_of(bundle) -> dict | None:
-    """The bundle's validity range (None for models trained before it was recorded)."""
-    return bundle.provenance.get(VALIDITY_KEY) or None
+    """The bundle's validity range (None for models trained before it was recorded).
+
+    Raises ValueError when it is there but not what :func:`validity_range` writes (a
+    damaged or hand-edited model file), naming what is wrong.
+    """
+    v = bundle.provenance.get(VALIDITY_KEY) if isinstance(bundle.provenance, dict) else None
+    if not v:
+        return None
+    what = (f"the model's provenance '{VALIDITY_KEY}' is not what `crankpress train` writes "
+            "({}); retrain, or remove the entry to use the model without a validity range")
+    if not isinstance(v, dict):
+        raise ValueError(what.format(f"a {type(v).__name__}, not a table"))
+    if not _pair(v.get("speed_rpm")):
+        raise ValueError(what.format(f"speed_rpm = {v.get('speed_rpm')!r}, expected [min, max] in rpm"))
+    if v.get("load_nm") is not None and not _pair(v["load_nm"]):
+        raise ValueError(what.format(f"load_nm = {v['load_nm']!r}, expected [min, max] in Nm or null"))
+    return v
 
 
 # ---------------------------------------------------------------- scoring per point

@@ -269,3 +269,27 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     rpm = float(np.mean(load_cycles(tmp_path / "bare_p.mcap").omega_rad_s)) * 30 / np.pi
     assert abs(rpm - 1200) < 12
     assert f"m.json on bare_p.mcap ({rpm:.0f} rpm measured, ? Nm)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("damage", [{"speed_rpm_x": [1000.0, 1500.0]}, {"speed_rpm": [1500.0, "1000"]},
+                                    {"speed_rpm": [1000.0, 1500.0], "load_nm": [20.0]}, [1000.0, 1500.0]])
+def test_a_damaged_validity_range_is_a_named_error(points, model, tmp_path, capsys, damage):
+    """Found by `make fuzz`: a model whose provenance 'validity' lost its speed_rpm crashed predict."""
+    import shutil
+
+    for f in model.parent.glob("m.*"):
+        shutil.copy(f, tmp_path / f.name)
+    doc = json.loads((tmp_path / "m.json").read_text())
+    where = doc if "provenance" in doc else doc.setdefault("info", {})
+    prov = where.get("provenance") if isinstance(where.get("provenance"), dict) else None
+    assert prov is not None and "validity" in prov, list(doc)
+    prov["validity"] = damage
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    d = points
+    capsys.readouterr()
+    for argv in (["predict", str(tmp_path / "m.json"), str(d / "fast_p.mcap"), "-o", str(tmp_path / "p.mcap")],
+                 ["evaluate", str(tmp_path / "m.json"), str(d / "fast_p.mcap")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "provenance 'validity' is not what `crankpress train` writes" in err and "Traceback" not in err
+    assert not (tmp_path / "p.mcap").exists()
