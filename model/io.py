@@ -192,7 +192,7 @@ def model_from_document(doc: dict, name="model") -> NarxModel:
         model = NarxModel(config, scaling, W, V, info)
     except KeyError as exc:
         raise ModelFileError(f"{name}: missing entry {exc}; not a complete crankpress model file") from exc
-    except (ValueError, TypeError, AttributeError) as exc:
+    except (ValueError, TypeError, AttributeError, ArithmeticError) as exc:
         raise ModelFileError(f"{name}: cannot load the model ({exc})") from exc
     check_model(model, name)
     return model
@@ -359,7 +359,7 @@ def _estimator(cls, doc, file: Path, name: str):
         return cls.from_dict(doc)
     except ModelFileError:
         raise
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, ArithmeticError) as exc:
         what = f"missing key {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
         raise ModelFileError(f"{file}: estimator {name!r} cannot be read ({what}); expected the file "
                              "`crankpress train` writes") from exc

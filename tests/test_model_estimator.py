@@ -287,3 +287,18 @@ def test_epoch_selection_scores_on_the_datas_own_grid(data):
     # on a 1-deg reading of the same trace the angle figure would be half: the test can tell
     s1 = summarise(cycle_errors(p_val, d2[4:6], CYCLE_START_DEG, 1.0))
     assert abs(s1["theta_err_deg"]["mean_abs"] - s["theta_err_deg"]["mean_abs"]) > 1e-6
+
+
+@pytest.mark.parametrize("key", ["order", "samples_per_cycle", "angle_order"])
+def test_an_infinite_count_in_a_model_file_is_a_named_error(bundle, tmp_path, key):
+    """Found by `make fuzz`: int(Infinity) raised OverflowError instead of a ModelFileError."""
+    from crankpress.model.io import ModelFileError
+
+    _, b = bundle
+    main = save_bundle(tmp_path / "m", b)
+    path = tmp_path / "m.baselines.json"
+    doc = json.loads(path.read_text())
+    doc["estimators"]["inverse model"][key] = float("inf")
+    path.write_text(json.dumps(doc))  # Python's json writes Infinity
+    with pytest.raises(ModelFileError, match=r"estimator 'inverse model' cannot be read \(OverflowError"):
+        load_bundle(main)
