@@ -127,7 +127,7 @@ def main():
           f" M samples/s  speed-up x{pred_numba_ms / pred_numpy_ms:6.1f}   (target >= 5 M/s)")
     one, four = trainer_per_sample()
     print(f"whole trainer   one point {one:8.3f} us/sample   four points {four:8.3f} us/sample   "
-          f"ratio {four / one:5.2f}   (target: ratio ~1, both <= 2 us)")
+          f"ratio {four / one:5.2f}   (target: ratio ~1; the 2 us target is the RAGD step's, above)")
     fit_ms, pred_ms = inverse_model_speed()
     print(f"inverse model   fit {fit_ms:8.3f} M samples/s (training + validation cycles, order and ridge search)   "
           f"prediction {pred_ms:8.3f} M samples/s   (RAGD closed loop {pred_numba_ms:.2f} M/s)")

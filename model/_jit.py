@@ -5,9 +5,10 @@ fast-math: with re-association and contraction allowed, LLVM sums the dot produc
 order that depends on the CPU's vector width (AVX2 or AVX-512) and fuses them into FMAs
 where it likes, so the same training run gave different weights on two machines, and
 RAGD's chaotic closed loop turned the last-bit differences into a different best epoch
-(docs/model.md, *Reproducibility*). Strict IEEE order costs < 10 % here
-(``bench/bench_model.py``). ``error_model="numpy"``: a float division by zero gives
-inf/nan instead of raising, so numba emits no zero-divisor branch. The same code path
+(docs/model.md, *Reproducibility*). Strict IEEE order costs the RAGD step ~40 % here
+(1.7 against 1.25 us/sample, ``bench/bench_model.py``), inside its 2 us target.
+``error_model="numpy"``: a float division by zero gives inf/nan instead of raising, so
+numba emits no zero-divisor branch. The same code path
 runs for every sample, whether a record is processed whole or in blocks.
 """
 
