@@ -117,7 +117,7 @@ def sim_config(engine: str):
 def engine_label(engine: str) -> str:
     """How the report names an engine: its name, bore x stroke and displacement."""
     g = sim_config(engine).engine.geometry()
-    cc = g.n_cylinders * math.pi / 4 * g.bore_m ** 2 * g.stroke_m * 1e6
+    cc = g.displacement_m3 * 1e6
     return (f"engine {engine} ({g.n_cylinders} cyl, {g.bore_m * 1e3:.1f} x {g.stroke_m * 1e3:.1f} mm, "
             f"{cc:.0f} cc)")
 
