@@ -308,7 +308,7 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
                 for p, c, part in zip(paths, sets, ms.parts)]
         prov = {"recording": ", ".join(p.name for p in paths), "recordings": recs,
                 VALIDITY_KEY: validity_range(sets, [part.train for part in ms.parts], sets[0].engine)}
-        bundle = train_bundle(ms.cycles, inputs, ms.split, narx=narx, ragd=ragd, scaling=scaling,
+        bundle = train_bundle(ms.cycles, inputs, ms.split, narx=narx, ragd=ragd, scaling=scaling, prior=s.grid_prior,
                               progress=_progress_bar(epochs, args.quiet), provenance=prov)
         for k in ("train_cycles", "val_cycles", "test_cycles"):  # per recording in "recordings"
             bundle.provenance.pop(k)

@@ -73,6 +73,7 @@ class StudySettings:
     grid_val_per_point: int = 10
     grid_seeds: tuple = (0, 1, 2)     # weight seeds of the multi-condition model (recordings: simulator seed 0)
     grid_velocity_scale: str = "mean"  # "mean": (omega - mean) / mean (per unit); "std": unit std like the others
+    grid_prior: str = "lagged"        # what the multi-condition RAGD learns on (model.workflow.PRIORS)
     engines: tuple = ("default", "b")  # simulated engines of the multi-condition model (SIM_ENGINES keys)
     jobs: int = 2                     # worker processes (each single-threaded)
     quick: bool = False
@@ -403,7 +404,8 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         home = tuple(s.train_point)
         scaling = None
     narx, ragd = model_configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
-    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling)
+    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling,
+                          prior=s.grid_prior if job.key == "multi" else "none")
     phys = bundle.estimators.get("physical inverse")
     t_train = time.perf_counter() - t0
     results = []
@@ -812,7 +814,9 @@ def _map_tables(study) -> str:
         trained = [tuple(p) for p in s["grid_points"]]
         for rpm, nm in _result_points(runs):
             pt = f"{rpm:g}/{nm:g}" if (rpm, nm) in trained else f"*{rpm:g}/{nm:g}*"
-            for m in ("RAGD", "average cycle", "inverse model"):
+            for m in ("RAGD", "average cycle", "inverse model", "lagged inverse"):
+                if m not in _result_at(runs[0][1], rpm, nm)["summaries"]:
+                    continue  # results of a study before the lagged inverse existed
                 cells = []
                 for _, key, sub, _ in MAP_FIGURES:
                     v = np.array([_val(_result_at(jr, rpm, nm)["summaries"][m], key, sub) for _, jr in runs])

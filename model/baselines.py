@@ -13,6 +13,8 @@ stores itself as plain data.
 (c) :class:`AverageCycle` - the training set's average cycle, repeated.
 (d) :class:`InverseModel` - a Dunne & Bennett style inverse model: pressure regressed on
     crank angle, speed, acceleration and jerk with Chebyshev bases, by least squares.
+(e) :class:`LaggedInverse` - the same, first order, with accelerations a few degrees
+    earlier as extra columns: RAGD's prior across operating points, scored on its own too.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from crankpress.model.evaluate import MSE_WINDOW_DEG
 from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_narx
 
 __all__ = ["TeacherForced", "train_teacher_forced", "PhysicalInverse", "AverageCycle", "InverseModel",
-           "KinematicHistory", "chebyshev_columns"]
+           "LaggedInverse", "KinematicHistory", "chebyshev_columns"]
 
 
 class TeacherForced(RagdEstimator):
@@ -228,10 +230,11 @@ def chebyshev_columns(x, order: int) -> list:
 
 @dataclass(frozen=True)
 class KinematicHistory:
-    """Streaming state of :class:`InverseModel`: position in the cycle and the last two input rows.
+    """Streaming state of :class:`InverseModel`: position in the cycle and the last input rows.
 
-    ``sample``: index within the cycle of the next sample; ``last_rows``: the two previous
-    samples' inputs (oldest first) as tuples, ``None`` at the start of a record.
+    ``sample``: index within the cycle of the next sample; ``last_rows``: the previous
+    samples' inputs (two for the inverse model, more for :class:`LaggedInverse`; oldest
+    first) as tuples, ``None`` at the start of a record.
     """
 
     sample: int = 0
@@ -330,9 +333,15 @@ class InverseModel:
             p = p + cols[f] * coef_rows[:, f]
         return p
 
+    #: Input rows before a segment that :meth:`_variables` needs (jerk: two).
+    n_history: ClassVar[int] = 2
+
     def _record_variables(self, u) -> np.ndarray:
         flat = np.asarray(u, dtype=np.float64).reshape(-1, np.shape(u)[-1])
-        return self._variables(flat, np.repeat(flat[:1], 2, axis=0))
+        return self._variables(flat, np.repeat(flat[:1], self._history_rows(), axis=0))
+
+    def _history_rows(self) -> int:
+        return self.n_history
 
     # ---- fitting ---------------------------------------------------------------------
 
@@ -437,10 +446,11 @@ class InverseModel:
         flat = np.asarray(u_block, dtype=np.float64).reshape(-1, np.shape(u_block)[-1])
         if flat.shape[0] == 0:
             return state, np.zeros(0)
-        hist = np.repeat(flat[:1], 2, axis=0) if state.last_rows is None else np.array(state.last_rows)
+        n_hist = self._history_rows()
+        hist = np.repeat(flat[:1], n_hist, axis=0) if state.last_rows is None else np.array(state.last_rows)
         idx = (state.sample + np.arange(flat.shape[0])) % self.samples_per_cycle
         p = self._predict_flat(self._variables(flat, hist), idx)
-        last = np.concatenate([hist, flat], axis=0)[-2:]
+        last = np.concatenate([hist, flat], axis=0)[-n_hist:]
         nxt = KinematicHistory(int((state.sample + flat.shape[0]) % self.samples_per_cycle),
                                tuple(tuple(float(x) for x in r) for r in last))
         return nxt, p
@@ -457,15 +467,102 @@ class InverseModel:
                 "coef": np.asarray(self.coef, dtype=np.float64)}
 
     @classmethod
+    def _n_vars(cls, data: dict) -> int:
+        """Number of kinematic variables of a stored model (columns of ``centre``)."""
+        return 3 - (data["omega_index"] is None)
+
+    @classmethod
+    def _extra_fields(cls, data: dict) -> dict:
+        """Constructor arguments a subclass stores beyond the inverse model's."""
+        return {}
+
+    @classmethod
     def from_dict(cls, data: dict) -> InverseModel:
-        """Inverse of :meth:`to_dict` (arrays as ndarrays or nested lists)."""
+        """Inverse of :meth:`to_dict` (arrays as ndarrays or nested lists); ValueError when the
+        arrays do not fit each other (windows, variables, features)."""
         arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("centre", "half_range", "coef")}
-        nv = 3 - (data["omega_index"] is None)
+        nv = cls._n_vars(data)
         for k, a in arrays.items():
             if a.ndim != 2 or (k != "coef" and a.shape[1] != nv):
                 raise ValueError(f"{k} has shape {a.shape}; expected (n_windows, {nv if k != 'coef' else 'n'})")
-        return cls(omega_index=data["omega_index"], alpha_index=data["alpha_index"], step_deg=float(data["step_deg"]),
-                   orders=tuple(int(k) for k in data["orders"]), window_degs=tuple(data["window_degs"]),
-                   ridges=tuple(float(r) for r in data["ridges"]), angle_order=int(data["angle_order"]),
-                   clip=float(data["clip"]), order=int(data["order"]), window_deg=float(data["window_deg"]),
-                   samples_per_cycle=int(data["samples_per_cycle"]), **arrays)
+        est = cls(omega_index=data["omega_index"], alpha_index=data["alpha_index"], step_deg=float(data["step_deg"]),
+                  orders=tuple(int(k) for k in data["orders"]), window_degs=tuple(data["window_degs"]),
+                  ridges=tuple(float(r) for r in data["ridges"]), angle_order=int(data["angle_order"]),
+                  clip=float(data["clip"]), order=int(data["order"]), window_deg=float(data["window_deg"]),
+                  samples_per_cycle=int(data["samples_per_cycle"]), **arrays, **cls._extra_fields(data))
+        n_w = est._n_window(est.window_deg)
+        n_win = -(-est.samples_per_cycle // n_w)
+        n_feat = 1 + min(est.angle_order, n_w - 1) + nv * est.order
+        if {a.shape[0] for a in arrays.values()} != {n_win} or arrays["coef"].shape[1] != n_feat:
+            raise ValueError(f"coef {arrays['coef'].shape}, centre {arrays['centre'].shape}: expected {n_win} windows "
+                             f"of {n_feat} coefficients for {est.samples_per_cycle} samples per cycle")
+        return est
+
+
+@dataclass
+class LaggedInverse(InverseModel):
+    """Linear inverse of the crank kinematics with lagged accelerations (the prior of RAGD
+    across operating points).
+
+    In each angle window (one sample at the default 1 deg)::
+
+        p = c_0 + c_1 x_omega + c_2 x_alpha + c_3 x_jerk + sum_l c_l x_alpha(theta - lag_l)
+
+    the same mapping of each variable to [-1, 1] and the same per-window ridge least squares
+    as :class:`InverseModel`, first order only. Why the lags: the measured acceleration is
+    the gas torque filtered by the crank train and the driveline's torsional mode, and a
+    few earlier accelerations let a linear map undo that filter. Why first order: linear
+    in the speed, each coefficient is interpolated between two trained speeds, where a
+    higher-order polynomial of the pooled speeds swings (docs/model.md, *Issue 16*).
+
+    Parameters
+    ----------
+    lags_deg : tuple of float
+        Lags of the extra acceleration columns, deg (rounded to whole samples of
+        ``step_deg``, at least one sample; duplicates dropped).
+    Others as :class:`InverseModel`.
+    """
+
+    kind: ClassVar[str] = "lagged_inverse"
+
+    orders: tuple = (1,)
+    window_degs: tuple = (1.0,)
+    lags_deg: tuple = (3.0, 6.0, 10.0, 15.0, 20.0)
+
+    def lag_samples(self) -> tuple:
+        """The lags in samples of the grid, ascending."""
+        return tuple(sorted({max(1, int(round(float(lag) / self.step_deg))) for lag in self.lags_deg}))
+
+    def _history_rows(self) -> int:
+        lags = self.lag_samples()
+        return max(2, (lags[-1] if lags else 0) + 1)
+
+    def _variables(self, flat, history) -> np.ndarray:
+        """(n, n_vars) of a segment: speed (if an input), acceleration, jerk, lagged accelerations;
+        ``history``: the :meth:`_history_rows` rows before it."""
+        rows = np.concatenate([history, flat], axis=0)
+        h, step = history.shape[0], np.deg2rad(self.step_deg)
+        if self.alpha_index is not None:
+            alpha = rows[:, self.alpha_index]
+        else:
+            w = rows[:, self.omega_index]
+            alpha = np.concatenate([w[:1] * 0.0, w[1:] * (w[1:] - w[:-1]) / step])
+        n = rows.shape[0]
+        cols = [] if self.omega_index is None else [rows[h:, self.omega_index]]
+        cols += [alpha[h:], (alpha[h:] - alpha[h - 1:n - 1]) / step]
+        cols += [alpha[h - lag:n - lag] for lag in self.lag_samples()]
+        return np.stack(cols, axis=1)
+
+    def to_dict(self) -> dict:
+        """As :meth:`InverseModel.to_dict`, with ``lags_deg``."""
+        return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg]}
+
+    @classmethod
+    def _n_vars(cls, data: dict) -> int:
+        step = float(data["step_deg"])
+        lags = {max(1, int(round(float(lag) / step))) for lag in data["lags_deg"]}
+        return 3 - (data["omega_index"] is None) + len(lags)
+
+    @classmethod
+    def _extra_fields(cls, data: dict) -> dict:
+        return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"])}

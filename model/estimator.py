@@ -111,7 +111,8 @@ def estimator_kinds() -> dict:
     A new estimator is added here (and in :mod:`crankpress.model.baselines` or a module of
     its own); see docs/model.md, "Adding a baseline".
     """
-    from crankpress.model.baselines import AverageCycle, InverseModel, PhysicalInverse, TeacherForced
+    from crankpress.model.baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
     from crankpress.model.ragd import RagdEstimator
 
-    return {c.kind: c for c in (RagdEstimator, TeacherForced, PhysicalInverse, AverageCycle, InverseModel)}
+    return {c.kind: c for c in (RagdEstimator, TeacherForced, PhysicalInverse, AverageCycle, InverseModel,
+                                 LaggedInverse)}

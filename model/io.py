@@ -45,12 +45,15 @@ import numpy as np
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 from crankpress.recording.output import atomic_outputs
 
-__all__ = ["FORMAT", "save_model", "load_model", "ModelFileError", "model_document", "model_from_document",
-           "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files", "load_bundle_files",
-           "bundle_paths"]
+__all__ = ["FORMAT", "FORMAT_PRIOR", "save_model", "load_model", "ModelFileError", "model_document",
+           "model_from_document", "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files",
+           "load_bundle_files", "bundle_paths"]
 
 #: Format tag in every model JSON.
 FORMAT = "crankpress.narx/1"
+#: Format tag of a network on a prior (the prior's document under ``prior``): only a
+#: bundle (:func:`load_bundle_files`) reads it; older releases refuse it by the tag.
+FORMAT_PRIOR = "crankpress.narx/2"
 
 
 class ModelFileError(ValueError):
@@ -177,6 +180,9 @@ def model_from_document(doc: dict, name="model") -> NarxModel:
     ModelFileError
         Wrong format tag, missing key or wrong array shapes (``name`` is in the message).
     """
+    if doc.get("format") == FORMAT_PRIOR:
+        raise ModelFileError(f"{name}: a network on a prior (format {FORMAT_PRIOR!r}): read it with "
+                             "crankpress.model.workflow.load_bundle, which loads the prior too")
     if doc.get("format") != FORMAT:
         raise ModelFileError(f"{name}: format must be {FORMAT!r}, got {doc.get('format')!r}")
     arrays = {k for k in ("W", "V") if k in doc}

@@ -31,7 +31,7 @@ True
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -40,7 +40,7 @@ from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.model import kernels as K
 from crankpress.model import narx as N
 from crankpress.model.evaluate import cycle_errors, summarise
-from crankpress.model.io import model_document, model_from_document
+from crankpress.model.io import FORMAT, FORMAT_PRIOR, ModelFileError, model_document, model_from_document
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling, init_weights, initial_state, predict_scaled
 
 __all__ = ["RagdConfig", "TrainResult", "RagdEstimator", "train_ragd", "train_narx", "closed_loop_derivatives",
@@ -158,11 +158,15 @@ def _as_cycles(u, d):
 
 def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
                       theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                      firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0) -> dict:
+                      firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0, base_val=None) -> dict:
     """Closed-loop figures of static weights on validation cycles (from zero state); the
-    grid and engine arguments as :func:`crankpress.model.evaluate.cycle_errors`."""
+    grid and engine arguments as :func:`crankpress.model.evaluate.cycle_errors`.
+    ``base_val`` (bar, shape of ``d_val``): a prior's pressure the network's output is added
+    to (the network then models the residual ``d - base``)."""
     y, _ = predict_scaled(W, V, config, us_val)
     p = scaling.unscale_target(y).reshape(d_val.shape)
+    if base_val is not None:
+        p = p + base_val
     if not np.all(np.isfinite(p)):
         return {"rmse_bar": np.inf, "pmax_abs_pct": np.inf, "theta_abs_deg": np.inf}
     s = summarise(cycle_errors(p, d_val, theta0_deg, step_deg, firing_tdc_deg, window_deg))
@@ -173,7 +177,7 @@ def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
 
 def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = None,
                config: RagdConfig | None = None, *, teacher_forced: bool = False,
-               scaling: Scaling | None = None,
+               scaling: Scaling | None = None, base_train=None, base_val=None,
                progress: Callable[[int, float, float], None] | None = None) -> TrainResult:
     """Train a NARX network online, epoch by epoch, with best-epoch selection.
 
@@ -189,7 +193,10 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
     teacher_forced : bool
         Feed back the measured target and use only the direct gradient (baseline a).
     scaling : Scaling, optional
-        Default: fitted on the training cycles.
+        Default: fitted on the training cycles (on the residual when ``base_train`` is given).
+    base_train, base_val : array_like, shape of ``d_train`` / ``d_val``, optional
+        A prior's pressure, bar: the network learns the residual ``d - base`` and the
+        epoch is chosen on ``base_val`` + its output against ``d_val``.
     progress : callable, optional
         ``progress(epoch, train_rmse_bar, val_rmse_bar)`` after every epoch.
 
@@ -206,6 +213,14 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
         narx_config = NarxConfig(n_inputs=n_in, input_names=names)
     if narx_config.n_inputs != n_in:
         raise ValueError(f"narx_config has {narx_config.n_inputs} inputs, u has {n_in}")
+    if (base_train is None) != (base_val is None):
+        raise ValueError("give both base_train and base_val (a prior's pressure) or neither")
+    if base_train is not None:
+        base_train, base_val = np.asarray(base_train, dtype=np.float64), np.asarray(base_val, dtype=np.float64)
+        if base_train.shape != d_train.shape or base_val.shape != d_val.shape:
+            raise ValueError(f"base_train {base_train.shape} / base_val {base_val.shape} must have the shapes of "
+                             f"d_train {d_train.shape} / d_val {d_val.shape}")
+        d_train = d_train - base_train
     scaling = scaling or Scaling.fit(u_train, d_train)
     spc = d_train.shape[1]
     n_blocks = max(1, d_train.shape[0] // cfg.cycles_per_epoch)
@@ -242,7 +257,7 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
         T = us.shape[0]
         W_avg, V_avg = np.ascontiguousarray(WT_sum.T) / T, V_sum / T
         sc = validation_scores(W_avg, V_avg, narx_config, scaling, us_val, d_val, cfg.theta0_deg, cfg.step_deg,
-                               cfg.firing_tdc_deg, cfg.window_deg)
+                               cfg.firing_tdc_deg, cfg.window_deg, base_val)
         row = {"train_rmse_bar": np.sqrt(stats[K.S_SSE] / T) * scaling.target_scale_bar,
                "val_rmse_bar": sc["rmse_bar"], "val_pmax_abs_pct": sc["pmax_abs_pct"],
                "val_theta_abs_deg": sc["theta_abs_deg"],
@@ -277,12 +292,24 @@ def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
                       teacher_forced=False, scaling=scaling, progress=progress)
 
 
+@dataclass(frozen=True, eq=False)
+class PriorState:
+    """Streaming state of a network on a prior: the prior's state and the network's."""
+
+    prior: object
+    network: N.NarxState
+
+
 @dataclass(eq=False)
 class RagdEstimator:
     """The NARX network trained by RAGD, run closed loop: the model stage's estimator.
 
     Follows :class:`crankpress.model.estimator.Estimator`. Before :meth:`fit` it holds the
     training settings; after it (or :meth:`from_dict`) the network of the best epoch.
+
+    With a ``prior`` (an estimator, e.g. :class:`crankpress.model.baselines.LaggedInverse`)
+    the prior is fitted first on the same cycles and the network learns what it misses:
+    the reconstruction is ``prior + network``, the epoch is chosen on that sum.
 
     Parameters
     ----------
@@ -291,9 +318,12 @@ class RagdEstimator:
     config : RagdConfig, optional
         Trainer settings.
     scaling : Scaling, optional
-        Input/target scaling (default: fitted on the training cycles).
+        Input/target scaling (default: fitted on the training cycles). With a prior, only
+        its input part is used; the target's is fitted on the residual.
     model : NarxModel, optional
         The trained network (set by :meth:`fit`).
+    prior : estimator, optional
+        Fitted by :meth:`fit` (or loaded with the network).
 
     Attributes
     ----------
@@ -310,13 +340,22 @@ class RagdEstimator:
     scaling: Scaling | None = None
     model: NarxModel | None = None
     result: TrainResult | None = field(default=None, repr=False)
+    prior: object = None
 
     def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> RagdEstimator:
         """Train by :func:`train_narx`; the validation cycles choose the epoch (required)."""
         if u_val is None or d_val is None:
             raise ValueError(f"{type(self).__name__} chooses its epoch on validation cycles: give u_val and d_val")
+        scaling, base = self.scaling, {}
+        if self.prior is not None:
+            self.prior.fit(u_train, d_train, u_val, d_val)
+            base = {"base_train": self.prior.predict(u_train), "base_val": self.prior.predict(u_val)}
+            if scaling is not None:
+                resid = Scaling.fit(u_train, np.asarray(d_train, dtype=np.float64) - base["base_train"])
+                scaling = replace(scaling, target_offset_bar=resid.target_offset_bar,
+                                  target_scale_bar=resid.target_scale_bar)
         self.result = train_narx(u_train, d_train, u_val, d_val, self.narx, self.config,
-                                 teacher_forced=self.teacher_forced, scaling=self.scaling, progress=progress)
+                                 teacher_forced=self.teacher_forced, scaling=scaling, progress=progress, **base)
         self.model = self.result.model
         return self
 
@@ -326,26 +365,53 @@ class RagdEstimator:
         return self.model
 
     def predict(self, u) -> np.ndarray:
-        """Closed loop from zero delay lines, :func:`crankpress.model.narx.predict_closed_loop`."""
-        return N.predict_closed_loop(self._trained(), u)
+        """Closed loop from zero delay lines, :func:`crankpress.model.narx.predict_closed_loop`
+        (plus the prior's pressure, if any)."""
+        p = N.predict_closed_loop(self._trained(), u)
+        return p if self.prior is None else self.prior.predict(u) + p
 
-    def initial_state(self) -> N.NarxState:
-        """Zero delay lines."""
-        return N.initial_state(self._trained())
+    def initial_state(self):
+        """Zero delay lines (with a prior: :class:`PriorState` of both starts)."""
+        state = N.initial_state(self._trained())
+        return state if self.prior is None else PriorState(self.prior.initial_state(), state)
 
-    def predict_stream(self, state, u_block) -> tuple[N.NarxState, np.ndarray]:
+    def predict_stream(self, state, u_block) -> tuple[object, np.ndarray]:
         """One block, :func:`crankpress.model.narx.predict_stream` (bit-exact for any cut)."""
-        return N.predict_stream(self._trained(), state, u_block)
+        if self.prior is None:
+            return N.predict_stream(self._trained(), state, u_block)
+        ps, p0 = self.prior.predict_stream(state.prior, u_block)
+        ns, p1 = N.predict_stream(self._trained(), state.network, u_block)
+        return PriorState(ps, ns), p0 + p1
 
     def to_dict(self) -> dict:
-        """The network's document (format ``crankpress.narx/1``, weights ``W``, ``V`` as arrays)."""
-        return model_document(self._trained())
+        """The network's document (format ``crankpress.narx/1``, weights ``W``, ``V`` as arrays);
+        with a prior, format ``crankpress.narx/2`` and the prior's document under ``prior``
+        (``{"kind": ..., **to_dict()}``)."""
+        doc = model_document(self._trained())
+        if self.prior is not None:
+            doc["format"] = FORMAT_PRIOR
+            prior = self.prior.to_dict()  # nested: its arrays as lists (JSON floats round-trip exactly)
+            doc["prior"] = {"kind": self.prior.kind,
+                            **{k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in prior.items()}}
+        return doc
 
     @classmethod
     def from_dict(cls, data: dict) -> RagdEstimator:
         """Inverse of :meth:`to_dict` (a model file's content)."""
+        prior = None
+        if data.get("format") == FORMAT_PRIOR:
+            from crankpress.model.estimator import estimator_kinds
+
+            doc = data.get("prior")
+            kinds = estimator_kinds()
+            if not isinstance(doc, dict) or doc.get("kind") not in kinds or doc["kind"] in ("ragd", "teacher_forced"):
+                got = doc.get("kind") if isinstance(doc, dict) else doc
+                raise ModelFileError(f"{cls.kind}: format {FORMAT_PRIOR} needs its prior (an object with the kind "
+                                     f"of a fitted baseline), got {got!r}")
+            prior = kinds[doc["kind"]].from_dict({k: v for k, v in doc.items() if k != "kind"})
+            data = {**{k: v for k, v in data.items() if k != "prior"}, "format": FORMAT}
         model = model_from_document(data, cls.kind)
-        return cls(model.config, scaling=model.scaling, model=model)
+        return cls(model.config, scaling=model.scaling, model=model, prior=prior)
 
 
 def closed_loop_derivatives(W, V, config: NarxConfig, us):

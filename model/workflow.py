@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import AverageCycle, InverseModel, PhysicalInverse, TeacherForced
+from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
 from .evaluate import cycle_errors, summarise
 from .io import load_bundle_files, save_bundle_files
 from .narx import NarxConfig, Scaling
@@ -34,7 +34,10 @@ INPUTS = {
     "phase_sin": ("firing_phase_sin", "firing_phase_sin"),
     "phase_cos": ("firing_phase_cos", "firing_phase_cos"),
 }
-METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model")
+METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model", "lagged inverse")
+#: Priors RAGD can learn on (``train --prior``): name -> what it is.
+PRIORS = {"none": "the network alone (the paper's model)",
+          "lagged": "a linear inverse with lagged accelerations (LaggedInverse); the network learns its residual"}
 
 
 def input_arrays(cs, names) -> np.ndarray:
@@ -104,16 +107,38 @@ class Bundle:
         return self.estimators["RAGD"].model
 
 
+def _kinematic_columns(inputs) -> dict:
+    """``omega_index`` / ``alpha_index`` of an inverse model on ``inputs`` (None when absent)."""
+    omega = [i for i, n in enumerate(inputs) if n == "omega"]
+    alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
+    return {"omega_index": omega[0] if omega else None, "alpha_index": alpha[0] if alpha else None}
+
+
+def make_prior(name: str, inputs, step_deg: float):
+    """The untrained prior ``name`` (a key of :data:`PRIORS`) on ``inputs``; None for "none"."""
+    if name not in PRIORS:
+        raise ValueError(f"unknown prior {name!r}; choose from {', '.join(PRIORS)}")
+    if name == "none":
+        return None
+    cols = _kinematic_columns(inputs)
+    if cols["omega_index"] is None and cols["alpha_index"] is None:
+        raise ValueError(f"the {name} prior needs omega or alpha among the inputs, got {', '.join(inputs)}")
+    return LaggedInverse(**cols, step_deg=step_deg)
+
+
 def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
-                       baselines: bool = True, scaling: Scaling | None = None, geometry=None) -> dict:
+                       baselines: bool = True, scaling: Scaling | None = None, geometry=None,
+                       prior: str = "none") -> dict:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
-    Teacher forcing (same network and settings as RAGD) and, when an acceleration is among
-    the inputs, the physical inverse on it, unless ``baselines`` is false; the average
-    cycle always (it costs nothing); then the inverse model (Dunne & Bennett style) on the
-    speed and acceleration among the inputs, unless ``baselines`` is false.
+    RAGD on the prior ``prior`` (:data:`PRIORS`). Teacher forcing (same network and
+    settings as RAGD, no prior) and, when an acceleration is among the inputs, the physical
+    inverse on it, unless ``baselines`` is false; the average cycle always (it costs
+    nothing); then the inverse model (Dunne & Bennett style) and the lagged inverse (alone,
+    so that tables show what the network adds to it) on the speed and acceleration among
+    the inputs, unless ``baselines`` is false.
     """
-    est = {"RAGD": RagdEstimator(narx, ragd, scaling)}
+    est = {"RAGD": RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg))}
     if baselines:
         est["teacher forced"] = TeacherForced(narx, ragd, scaling)
         alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
@@ -122,23 +147,22 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
                                                       theta0_deg=theta0_deg, step_deg=step_deg)
     est["average cycle"] = AverageCycle()
     if baselines:
-        omega = [i for i, n in enumerate(inputs) if n == "omega"]
-        alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
-        est["inverse model"] = InverseModel(omega_index=omega[0] if omega else None,
-                                            alpha_index=alpha[0] if alpha else None, step_deg=step_deg)
+        est["inverse model"] = InverseModel(**_kinematic_columns(inputs), step_deg=step_deg)
+        est["lagged inverse"] = LaggedInverse(**_kinematic_columns(inputs), step_deg=step_deg)
     return est
 
 
 def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, narx: NarxConfig | None = None,
                  ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None,
-                 scaling: Scaling | None = None, estimators: dict | None = None) -> Bundle:
+                 scaling: Scaling | None = None, estimators: dict | None = None, prior: str = "none") -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
     ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
     input and of the target over the training cycles); the same for RAGD and teacher forced.
     ``estimators``: name -> untrained estimator, to train instead of
     :func:`default_estimators` (which ``narx``, ``ragd``, ``baselines`` and ``scaling``
-    configure). ``progress(method, epoch, train_rmse_bar, val_rmse_bar)``.
+    configure, with RAGD on ``prior``, a key of :data:`PRIORS`).
+    ``progress(method, epoch, train_rmse_bar, val_rmse_bar)``.
     """
     split = split or Split.sequential(len(cs))
     u = input_arrays(cs, inputs)
@@ -152,7 +176,7 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
         estimators = default_estimators(
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
             ragd=replace(ragd or RagdConfig(), **grid), theta0_deg=theta0, step_deg=cs.step_deg,
-            baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry())
+            baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry(), prior=prior)
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
     curves = {}
     for name, est in estimators.items():
@@ -162,7 +186,9 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
             curves[name] = {k: v.tolist() for k, v in est.result.curves.items()}
             curves[f"{est.kind}_best_epoch"] = est.result.best_epoch
     prov = dict(provenance or {})
-    prov.update({"inputs": list(inputs), "train_cycles": [int(c) for c in cs.cycles[split.train]],
+    ragd_prior = getattr(estimators.get("RAGD"), "prior", None)
+    prov.update({"inputs": list(inputs), "prior": ragd_prior.kind if ragd_prior is not None else "none",
+                 "train_cycles": [int(c) for c in cs.cycles[split.train]],
                  "val_cycles": [int(c) for c in cs.cycles[split.val]],
                  "test_cycles": [int(c) for c in cs.cycles[split.test]]})
     return Bundle(dict(estimators), tuple(inputs), curves, prov)

@@ -8,7 +8,14 @@ import pytest
 from synth_helpers import synthetic_cycles
 
 from crankpress.conventions import CYCLE_START_DEG
-from crankpress.model.baselines import AverageCycle, InverseModel, KinematicHistory, PhysicalInverse, TeacherForced
+from crankpress.model.baselines import (
+    AverageCycle,
+    InverseModel,
+    KinematicHistory,
+    LaggedInverse,
+    PhysicalInverse,
+    TeacherForced,
+)
 from crankpress.model.estimator import CyclePosition, Estimator, estimator_kinds
 from crankpress.model.evaluate import cycle_errors, summarise
 from crankpress.model.io import BUNDLE_LAYOUT, FORMAT
@@ -31,6 +38,8 @@ CFG = RagdConfig(n_epochs=4, cycles_per_epoch=2, seed=2)
 SPC = 720
 #: The estimators of the first release (the slots of the bundle layout).
 OLD_METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle")
+#: Every estimator of a bundle, and RAGD learning on the lagged inverse.
+FITTED = (*METHODS, "RAGD on prior")
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +52,9 @@ def fitted(data):
     u, d = data
     ests = {"RAGD": RagdEstimator(SMALL, CFG), "teacher forced": TeacherForced(SMALL, CFG),
             "physical inverse": PhysicalInverse(), "average cycle": AverageCycle(),
-            "inverse model": InverseModel(omega_index=None, alpha_index=0)}
+            "inverse model": InverseModel(omega_index=None, alpha_index=0),
+            "lagged inverse": LaggedInverse(omega_index=None, alpha_index=0),
+            "RAGD on prior": RagdEstimator(SMALL, CFG, prior=LaggedInverse(omega_index=None, alpha_index=0))}
     return {name: est.fit(u[:4], d[:4], u[4:6], d[4:6]) for name, est in ests.items()}
 
 
@@ -59,7 +70,8 @@ def stream(est, u, cuts):
 
 def test_every_kind_follows_the_contract(fitted):
     kinds = estimator_kinds()
-    assert sorted(kinds) == ["average_cycle", "inverse_model", "physical_inverse", "ragd", "teacher_forced"]
+    assert sorted(kinds) == ["average_cycle", "inverse_model", "lagged_inverse", "physical_inverse", "ragd",
+                             "teacher_forced"]
     for cls in kinds.values():
         for method in ("fit", "predict", "initial_state", "predict_stream", "to_dict", "from_dict"):
             assert callable(getattr(cls, method)), (cls, method)
@@ -70,7 +82,7 @@ def test_every_kind_follows_the_contract(fitted):
 CUTS = {"one sample": 1, "7": 7, "cycle - 1": SPC - 1, "cycle": SPC, "cycle + 1": SPC + 1, "1000": 1000}
 
 
-@pytest.mark.parametrize("name", METHODS)
+@pytest.mark.parametrize("name", FITTED)
 @pytest.mark.parametrize("block", [*CUTS, "random"])
 def test_stream_over_any_blocks_equals_predict(fitted, data, name, block):
     """Bit for bit for every estimator: the NARX kernel runs the same code wherever the
@@ -88,7 +100,8 @@ def test_stream_over_any_blocks_equals_predict(fitted, data, name, block):
     if isinstance(state, CyclePosition):
         assert state == CyclePosition(0)  # whole cycles were fed
     if isinstance(state, KinematicHistory):
-        assert state.sample == 0 and np.array_equal(np.array(state.last_rows), test[-1, -2:])
+        n_hist = est._history_rows()
+        assert state.sample == 0 and np.array_equal(np.array(state.last_rows), test[-1, -n_hist:])
 
 
 def test_stream_state_is_not_modified(fitted, data):
@@ -112,7 +125,7 @@ def test_streams_start_mid_cycle_at_the_right_angle(fitted, data):
         assert np.array_equal(p, whole[300:])
 
 
-@pytest.mark.parametrize("name", METHODS)
+@pytest.mark.parametrize("name", FITTED)
 def test_to_dict_is_plain_data_and_round_trips(fitted, data, name):
     u, _ = data
     est = fitted[name]
@@ -186,10 +199,10 @@ def test_bundle_files_round_trip_with_the_old_layout(bundle, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "m.baselines.json", "m.curves.json", "m.json", "m.npz", "m.teacher_forced.json", "m.teacher_forced.npz"]
     shared = json.loads((tmp_path / "m.baselines.json").read_text())
-    # the old keys, and the inverse model (no slot of its own) under "estimators"
+    # the old keys, and the inverse models (no slot of their own) under "estimators"
     assert list(shared) == ["inputs", "physical_inverse", "average_cycle_bar", "estimators"]
-    assert list(shared["estimators"]) == ["inverse model"] and shared["estimators"]["inverse model"]["kind"] == \
-        "inverse_model"
+    assert {k: v["kind"] for k, v in shared["estimators"].items()} == {"inverse model": "inverse_model",
+                                                                       "lagged inverse": "lagged_inverse"}
     four = Bundle({m: b.estimators[m] for m in OLD_METHODS}, b.inputs, b.curves, b.provenance)
     save_bundle(tmp_path / "four", four)
     assert list(json.loads((tmp_path / "four.baselines.json").read_text())) == [

@@ -22,9 +22,9 @@ from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.model.multi import SPEED_MARGIN, multi_split
-from crankpress.model.narx import NarxConfig
+from crankpress.model.narx import NarxConfig, predict_closed_loop
 from crankpress.model.ragd import RagdConfig
-from crankpress.model.workflow import Split, cycle_theta0_deg, evaluate, load_bundle, train_bundle
+from crankpress.model.workflow import Split, cycle_theta0_deg, evaluate, input_arrays, load_bundle, train_bundle
 from crankpress.process.dataset import load_cycles
 from crankpress.recording.reader import open_recording
 
@@ -97,8 +97,17 @@ def test_split_per_recording_interleaved_blocks_and_holdout(points, model):
     narx = NarxConfig(n_inputs=2, n_hidden=4, input_names=("alpha_rad_s2", "omega_rad_s"))
     ragd = RagdConfig(n_epochs=6, cycles_per_epoch=BLOCK, theta0_deg=cycle_theta0_deg(ms.cycles))
     again = train_bundle(ms.cycles, ("alpha", "omega"), ms.split, narx=narx, ragd=ragd, baselines=False,
-                         scaling=sc)
+                         scaling=sc, prior="lagged")
     assert np.array_equal(again.model.W, bundle.model.W) and np.array_equal(again.model.V, bundle.model.V)
+    # several recordings: RAGD learns on the lagged inverse (--prior auto), stored in the main file
+    doc = json.loads(model.read_text())
+    assert doc["format"] == "crankpress.narx/2" and doc["prior"]["kind"] == "lagged_inverse"
+    assert prov["prior"] == "lagged_inverse"
+    prior = bundle.estimators["RAGD"].prior
+    assert np.array_equal(prior.coef, again.estimators["RAGD"].prior.coef)
+    u = input_arrays(ms.cycles, ("alpha", "omega"))[ms.split.val]
+    assert np.array_equal(bundle.estimators["RAGD"].predict(u),
+                          prior.predict(u) + predict_closed_loop(bundle.model, u))
 
 
 def test_validity_range_is_the_trained_speeds_loads_and_engine(points, model):
@@ -185,6 +194,7 @@ def test_one_recording_is_todays_protocol_and_old_models_still_load(points, caps
     doc = json.loads(stem.with_suffix(".json").read_text())
     assert doc["provenance"]["train_cycles"] == cs.cycles[:N_TRAIN].tolist() and "recordings" not in doc["provenance"]
     assert doc["provenance"]["validity"]["load_nm"] == [10.0, 10.0]
+    assert doc["format"] == "crankpress.narx/1" and "prior" not in doc  # --prior auto: none for one recording
 
     # a model written before the validity range: loads, predicts, flags nothing
     del doc["provenance"]["validity"]

@@ -41,10 +41,11 @@ def add_train(sub) -> None:
             "kinematics, fully recurrently with RAGD (the network's own outputs fed back during "
             "training). The first --train-cycles cycles are presented in blocks, one block per "
             "epoch, the next --val-cycles choose the best epoch (closed loop), and the remaining, "
-            "unseen cycles score the model beside four baselines: teacher-forced training of "
+            "unseen cycles score the model beside five baselines: teacher-forced training of "
             "the same network, the physical inverse of the torque equation, the training "
-            "set's average cycle and an inverse model (pressure regressed on angle, speed, "
-            "acceleration and jerk by least squares). Several recordings (operating points) are each "
+            "set's average cycle, an inverse model (pressure regressed on angle, speed, "
+            "acceleration and jerk by least squares) and the lagged inverse (first order, with "
+            "earlier accelerations; the prior of --prior lagged). Several recordings (operating points) are each "
             "split so, their training blocks interleaved and the velocity scaled by the mean speed. Writes "
             "MODEL.json/.npz (+ baselines and curves), plain data, with the trained speed and load range."
         ),
@@ -90,6 +91,11 @@ def add_train(sub) -> None:
     p.add_argument("--mu", type=float, default=RagdConfig.mu_v,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
+    p.add_argument("--prior", choices=("auto", "none", "lagged"), default="auto",
+                   help="what the network learns on: none (the network alone, the paper's model), lagged (a "
+                        "linear inverse with accelerations 3-20 deg earlier is fitted first and the network "
+                        "learns its residual; far better across operating points, docs/model.md) or auto "
+                        "(lagged with several recordings, none with one); default %(default)s")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
     add_engine_option(p, "the processed recording's engine (synthesised acceleration, physical inverse)")
     add_quiet(p)
@@ -146,7 +152,7 @@ def run_train(args) -> int:
     from ..model.multi import VALIDITY_KEY, evaluate_points, multi_split, validity_range
     from ..model.narx import NarxConfig
     from ..model.ragd import RagdConfig
-    from ..model.workflow import INPUTS, Split, cycle_theta0_deg, save_bundle, train_bundle
+    from ..model.workflow import INPUTS, PRIORS, Split, cycle_theta0_deg, save_bundle, train_bundle
     from ..process.dataset import load_cycles
     from ..recording.output import check_output
 
@@ -195,8 +201,12 @@ def run_train(args) -> int:
     ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule,
                       mu_v=args.mu, mu_w=args.mu, seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
     prov[VALIDITY_KEY] = validity_range(sets, [p.train for p in parts], sets[0].engine)
+    prior = args.prior if args.prior != "auto" else ("lagged" if len(files) > 1 else "none")
+    if prior != "none":
+        print(f"RAGD learns on a prior: {PRIORS[prior]}")
     bundle = train_bundle(cs, args.inputs, split, narx=narx, ragd=ragd, baselines=not args.no_baselines,
-                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov, scaling=scaling)
+                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov, scaling=scaling,
+                          prior=prior)
     if len(files) > 1:  # the per-recording cycle lists are in "recordings"
         for k in ("train_cycles", "val_cycles", "test_cycles"):
             bundle.provenance.pop(k)
