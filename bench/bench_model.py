@@ -125,12 +125,14 @@ def main():
           f" us/sample   speed-up x{train_numpy_us / train_numba_us:6.1f}   (target <= 2 us)")
     print(f"closed loop     numba {pred_numba_ms:8.3f} M samples/s  numpy {pred_numpy_ms:8.4f}"
           f" M samples/s  speed-up x{pred_numba_ms / pred_numpy_ms:6.1f}   (target >= 5 M/s)")
-    one, four = trainer_per_sample()
+    one, four, prior = trainer_per_sample()
     print(f"whole trainer   one point {one:8.3f} us/sample   four points {four:8.3f} us/sample   "
           f"ratio {four / one:5.2f}   (target: ratio ~1; the 2 us target is the RAGD step's, above)")
-    fit_ms, pred_ms = inverse_model_speed()
-    print(f"inverse model   fit {fit_ms:8.3f} M samples/s (training + validation cycles, order and ridge search)   "
-          f"prediction {pred_ms:8.3f} M samples/s   (RAGD closed loop {pred_numba_ms:.2f} M/s)")
+    print(f"on the prior    four points {prior:8.3f} us/sample   ratio to four points without it {prior / four:5.2f}"
+          "   (the lagged inverse fitted once, its pressure subtracted once)")
+    for name, (fit_ms, pred_ms) in inverse_model_speed().items():
+        print(f"{name:15s} fit {fit_ms:8.3f} M samples/s (training + validation cycles, ridge search)   "
+              f"prediction {pred_ms:8.3f} M samples/s   (RAGD closed loop {pred_numba_ms:.2f} M/s)")
 
 
 def trainer_per_sample(n_epochs: int = 40):
@@ -139,13 +141,16 @@ def trainer_per_sample(n_epochs: int = 40):
     The four-point set is four synthetic operating points (speed 1000-2000 rpm scaled
     traces), concatenated and split into interleaved blocks as ``crankpress train A B C D``
     does (:func:`crankpress.model.multi.interleaved_blocks`); the one-point set has the same
-    number of training and validation cycles. Returns (one_us, four_us).
+    number of training and validation cycles; the third figure is the four points with RAGD
+    on the lagged inverse (:class:`crankpress.model.ragd.RagdEstimator` with a prior, the
+    prior's fit and predictions included). Returns (one_us, four_us, four_on_prior_us).
     """
     import sys
     from pathlib import Path
 
+    from crankpress.model.baselines import LaggedInverse
     from crankpress.model.multi import interleaved_blocks
-    from crankpress.model.ragd import RagdConfig, train_narx
+    from crankpress.model.ragd import RagdConfig, RagdEstimator, train_narx
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from synth_helpers import synthetic_cycles
@@ -176,32 +181,42 @@ def trainer_per_sample(n_epochs: int = 40):
             train_narx(ut, dt, uv, dv, cfg, rc)
             best = min(best, time.perf_counter() - t0)
         out[name] = best / (n_epochs * 10 * ut.shape[1]) * 1e6
-    return out["one point"], out["four points"]
+    ut, dt, uv, dv = sets["four points"]
+    best = np.inf
+    for _ in range(2):
+        t0 = time.perf_counter()
+        RagdEstimator(cfg, rc, prior=LaggedInverse(omega_index=1, alpha_index=0)).fit(ut, dt, uv, dv)
+        best = min(best, time.perf_counter() - t0)
+    return out["one point"], out["four points"], best / (n_epochs * 10 * ut.shape[1]) * 1e6
 
 
 def inverse_model_speed():
-    """Inverse model (Dunne & Bennett style baseline): fit and prediction, samples per second."""
+    """Inverse model (Dunne & Bennett style baseline) and lagged inverse: fit and prediction,
+    M samples per second, by name."""
     import sys
     from pathlib import Path
 
-    from crankpress.model.baselines import InverseModel
+    from crankpress.model.baselines import InverseModel, LaggedInverse
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from synth_helpers import synthetic_cycles
 
     a, d = synthetic_cycles(60, seed=1)
     u = np.concatenate([a, 104.7 + 0.01 * np.cumsum(a, axis=1)], axis=-1)
-    est = InverseModel(omega_index=1, alpha_index=0)
-    t0 = time.perf_counter()
-    est.fit(u[:40], d[:40], u[40:50], d[40:50])
-    fit_s = time.perf_counter() - t0
-    est.predict(u[50:])
-    best = np.inf
-    for _ in range(3):
+    out = {}
+    for name, est in (("inverse model", InverseModel(omega_index=1, alpha_index=0)),
+                      ("lagged inverse", LaggedInverse(omega_index=1, alpha_index=0))):
         t0 = time.perf_counter()
-        est.predict(u)
-        best = min(best, time.perf_counter() - t0)
-    return 50 * u.shape[1] / fit_s / 1e6, u.shape[0] * u.shape[1] / best / 1e6
+        est.fit(u[:40], d[:40], u[40:50], d[40:50])
+        fit_s = time.perf_counter() - t0
+        est.predict(u[50:])
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            est.predict(u)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = (50 * u.shape[1] / fit_s / 1e6, u.shape[0] * u.shape[1] / best / 1e6)
+    return out
 
 
 def accuracy(cycles: int = 400, seed: int = 0, n_epochs: int = 500):

@@ -716,49 +716,74 @@ def map_acceptance(study) -> list:
 
 
 def why_not_met(study) -> str:
-    """The paragraph under issue 16's acceptance rows: the measured ranges behind a **no**
-    (RAGD and the inverse model at the trained and the unseen points), and where the
-    reasons are measured (docs/model.md)."""
+    """The paragraph under issue 16's acceptance rows, computed from the results: the measured
+    ranges (RAGD, the inverse model and, where scored, the lagged inverse, at the trained and
+    the unseen points), which comparisons RAGD loses, and what its prior contributes."""
     s = study["settings"]
     trained = [tuple(p) for p in s["grid_points"]]
     unseen = inside_points(s)
 
     def rng(engine, pts, method, key):
-        v = [_val(_result_at(jr, *p)["summaries"][method], key, "mean_abs") for _, jr in _multi_runs(study, engine)
-             for p in pts]
+        v = [_val(_result_at(jr, *p)["summaries"].get(method, {}), key, "mean_abs")
+             for _, jr in _multi_runs(study, engine) for p in pts]
         v = [x for x in v if np.isfinite(x)]
         if not v:
             return "-"
         return f"{min(v):.2f}" if f"{min(v):.2f}" == f"{max(v):.2f}" else f"{min(v):.2f}-{max(v):.2f}"
 
-    parts = []
+    parts, lost_text, prior_text, swings = [], [], [], []
     for engine in _engines(s):
-        if not _multi_runs(study, engine):
+        runs = _multi_runs(study, engine)
+        if not runs:
             continue
-        f = {(m, w, k): rng(engine, pts, m, k) for m in ("RAGD", "inverse model")
+        methods = [m for m in ("RAGD", "inverse model", "lagged inverse")
+                   if m in _result_at(runs[0][1], *trained[0])["summaries"]]
+        f = {(m, w, k): rng(engine, pts, m, k) for m in methods
              for w, pts in (("trained", trained), ("unseen", unseen))
              for k in ("pmax_err_pct", "theta_err_deg", "imep_err_pct")}
-        parts.append(f"engine {engine}: RAGD {f['RAGD', 'unseen', 'pmax_err_pct']} % / "
-                     f"{f['RAGD', 'unseen', 'theta_err_deg']} deg at the unseen point(s), "
-                     f"{f['RAGD', 'trained', 'pmax_err_pct']} % / {f['RAGD', 'trained', 'theta_err_deg']} deg at the "
-                     f"trained points (net IMEP {f['RAGD', 'trained', 'imep_err_pct']} %); the inverse model "
-                     f"{f['inverse model', 'unseen', 'pmax_err_pct']} % / "
-                     f"{f['inverse model', 'unseen', 'theta_err_deg']} deg and "
-                     f"{f['inverse model', 'trained', 'pmax_err_pct']} % / "
-                     f"{f['inverse model', 'trained', 'theta_err_deg']} deg (net IMEP "
-                     f"{f['inverse model', 'trained', 'imep_err_pct']} %)")
-    return ("Where a row says **no** (mean of |error| per seed and point, the range over the weight seeds and "
-            "points): " + "; ".join(parts) + ". So between the trained speeds RAGD's Pmax is far better than "
-            "either baseline's (the inverse model, one regression per angle window over the pooled speeds, cannot "
-            "interpolate in speed; the average cycle carries no cycle-by-cycle information), but its angle of "
-            "Pmax is not reliably better than the average cycle's; at the trained points the inverse model, "
-            "fitted on those very points, is far better on every figure. RAGD's errors are mostly spread from "
-            "weight seed to weight seed and point to point, not one bias: the closed-loop network places the peak "
-            "within one to a few degrees, and over the compression stroke of some points its trace is several bar "
-            "off, which is what its net IMEP error measures. docs/model.md (*Issue 16: one model across the map*) "
-            "records what was tried (inputs that say the crank angle, more neurons, longer delays, more epochs, "
-            "another rate, more training cycles; earlier: scalings, held-out epoch choice, ensembles, denser "
-            "grids) and what is left.\n")
+        parts.append(f"engine {engine}: " + "; ".join(
+            f"{m} {f[m, 'unseen', 'pmax_err_pct']} % / {f[m, 'unseen', 'theta_err_deg']} deg at the unseen "
+            f"point(s), {f[m, 'trained', 'pmax_err_pct']} % / {f[m, 'trained', 'theta_err_deg']} deg at the "
+            f"trained points (net IMEP {f[m, 'unseen', 'imep_err_pct']} and {f[m, 'trained', 'imep_err_pct']} %)"
+            for m in methods))
+        inv = {w: [_val(_result_at(jr, *p)["summaries"]["inverse model"], "pmax_err_pct", "mean_abs")
+                   for _, jr in runs for p in pts] for w, pts in (("trained", trained), ("unseen", unseen))}
+        if inv["unseen"] and min(inv["unseen"]) > 3.0 * max(inv["trained"]):
+            swings.append(engine)
+        lost = beaten_by(study, engine)
+        if lost:
+            groups = {}
+            for _, _, _, fname, _, base, _ in lost:
+                groups[(base, fname)] = groups.get((base, fname), 0) + 1
+            n_each = len(runs) * len(_result_points(runs))
+            lost_text.append(f"engine {engine}: " + ", ".join(
+                f"to the {base} on {fname} in {k} of {n_each}" for (base, fname), k in sorted(groups.items())))
+        if "lagged inverse" in methods:
+            wins = n = 0
+            for _, jr in runs:
+                for r in jr["results"]:
+                    for _, key, sub, higher in MAP_FIGURES:
+                        mine = _val(r["summaries"]["RAGD"], key, sub)
+                        other = _val(r["summaries"]["lagged inverse"], key, sub)
+                        if np.isfinite(other):
+                            n += 1
+                            wins += bool(np.isfinite(mine) and (mine > other if higher else mine < other))
+            prior_text.append(f"engine {engine}: better than its prior alone in {wins} of {n} comparisons")
+    text = ("Measured (mean of |error| per seed and point, the range over the weight seeds and points): "
+            + "; ".join(parts) + ". ")
+    if lost_text:
+        text += ("RAGD loses (seed-point pairs) " + "; ".join(lost_text) + " (table *Where RAGD does not beat the "
+                 "baselines* below). ")
+    if prior_text:
+        text += ("RAGD learns on the lagged inverse (docs/model.md, *RAGD on a prior*), and most of its accuracy "
+                 "is the prior's: the network is " + "; ".join(prior_text) + ", on the same figures; the lagged "
+                 "inverse is scored beside it in the tables below so that this stays visible. ")
+    if swings:
+        text += (f"On engine(s) {', '.join(swings)} the inverse model is more than three times worse at the unseen "
+                 "point(s) than at any trained point: its polynomial in the pooled speeds is fitted at two speeds "
+                 "only and swings between them. ")
+    text += "docs/model.md (*Issue 16: one model across the map*) records what was tried.\n"
+    return text
 
 
 def _result_points(runs) -> list:
@@ -905,7 +930,10 @@ def write_report(study) -> str:
              "processed acceleration of the same recording), **average cycle** (the training set's average "
              "cycle, repeated: no cycle-by-cycle information), **inverse model** (a Dunne & Bennett style "
              "regression of pressure on crank angle, speed, acceleration and jerk: Chebyshev bases per 1 or 6 deg "
-             "angle window, ridge least squares, order and ridge chosen on the validation cycles). Figures per "
+             "angle window, ridge least squares, order and ridge chosen on the validation cycles), **lagged "
+             "inverse** (the same regression at first order, per 1 deg, with the acceleration 3, 6, 10, 15 and "
+             "20 deg earlier as more columns; the multi-condition RAGD learns on it as its prior, so its row shows "
+             "what the network adds). Figures per "
              "cycle and cylinder: Pmax error "
              "(% of measured), angle-of-Pmax error (deg), pressure MSE over -30..+60 deg around firing TDC; "
              "mean of |error|, bias (mean) and 2 sigma; correlation over cycles of reconstructed vs measured "
@@ -1044,6 +1072,10 @@ def write_report(study) -> str:
              + ("Velocity input scaled by the mean speed of the training cycles, (omega - mean) / mean, the other "
                 "input and the target by their standard deviation. " if s.get("grid_velocity_scale", "std") == "mean"
                 else "Every input scaled to zero mean, unit std. ")
+             + ("RAGD learns on a prior: the lagged inverse is fitted on the same training cycles (its ridge per "
+                "angle chosen on the validation cycles), the network learns the residual (its target scaled by "
+                "the residual's std), the reconstruction is their sum and the epoch is chosen on that sum. "
+                if s.get("grid_prior", "none") != "none" else "")
              + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, "
                f"all on simulator seed {GRID_DATA_SEED}'s recordings. The same model and protocol on every "
                f"engine of `--engines` ({', '.join(_engines(s))}); every engine has its own coast-down, encoder "

@@ -10,6 +10,7 @@ from crankpress.cli import main
 from crankpress.model.workflow import METHODS
 from crankpress.study import (
     KEY_ROWS,
+    MAP_FIGURES,
     MULTI,
     ROWS,
     SIM_ENGINES,
@@ -18,6 +19,7 @@ from crankpress.study import (
     map_acceptance,
     plan,
     recording_points,
+    why_not_met,
 )
 
 
@@ -172,3 +174,38 @@ def test_issue16_acceptance_rows_follow_the_numbers(report):
     lost = beaten_by(bad, "b")
     assert len(lost) == 2 and {x[5] for x in lost} == {"average cycle", "inverse model"}
     assert [ok for _, _, ok in map_acceptance(bad)].count(False) == 2  # the inside point and the comparison
+
+
+def test_the_report_says_what_the_prior_adds(report):
+    """The multi-condition RAGD learns on the lagged inverse; the paragraph under issue 16's
+    rows counts where the network beats its prior alone, from the numbers."""
+    import copy
+
+    _, text, raw = report
+    multi = [r for r in raw["results"] if r["job"]["key"] == "multi"]
+    assert all("lagged inverse" in pt["summaries"] for r in multi for pt in r["results"])
+    assert "| lagged inverse |" in text and "better than its prior alone in" in text
+
+    def doctored(factor):
+        st = copy.deepcopy(raw)
+        for r in st["results"]:
+            if r["job"]["key"] != "multi":
+                continue
+            for pt in r["results"]:
+                sm = copy.deepcopy(pt["summaries"]["lagged inverse"])
+                for _, key, sub, _ in MAP_FIGURES:
+                    if sub is None:
+                        sm[key] = sm[key] + 0.001 if factor < 1 and sm[key] is not None else sm[key]
+                    elif sm[key][sub] is not None:
+                        sm[key][sub] *= factor
+                pt["summaries"]["RAGD"] = sm
+        return st
+
+    for engine in raw["settings"]["engines"]:
+        runs = [r for r in multi if r["job"]["engine"] == engine]
+        values = [pt["summaries"]["lagged inverse"][key] if sub is None else pt["summaries"]["lagged inverse"][key][sub]
+                  for r in runs for pt in r["results"] for _, key, sub, _ in MAP_FIGURES]
+        n = sum(1 for v in values if v is not None and math.isfinite(v))
+        assert n > 0
+        assert f"engine {engine}: better than its prior alone in {n} of {n}" in why_not_met(doctored(0.5))
+        assert f"engine {engine}: better than its prior alone in 0 of {n}" in why_not_met(doctored(1.0))
