@@ -731,7 +731,7 @@ def why_not_met(study) -> str:
             return "-"
         return f"{min(v):.2f}" if f"{min(v):.2f}" == f"{max(v):.2f}" else f"{min(v):.2f}-{max(v):.2f}"
 
-    parts, lost_text, prior_text, swings = [], [], [], []
+    parts, lost_text, prior_text, swings, all_lost = [], [], [], [], []
     for engine in _engines(s):
         runs = _multi_runs(study, engine)
         if not runs:
@@ -751,6 +751,7 @@ def why_not_met(study) -> str:
         if inv["unseen"] and min(inv["unseen"]) > 3.0 * max(inv["trained"]):
             swings.append(engine)
         lost = beaten_by(study, engine)
+        all_lost += [(engine, (x[1], x[2]) in trained, *x) for x in lost]
         if lost:
             groups = {}
             for _, _, _, fname, _, base, _ in lost:
@@ -774,6 +775,28 @@ def why_not_met(study) -> str:
     if lost_text:
         text += ("RAGD loses (seed-point pairs) " + "; ".join(lost_text) + " (table *Where RAGD does not beat the "
                  "baselines* below). ")
+        integral = ("mean abs IMEP err %", "mean abs MFB50 err deg", "MSE bar^2")
+        inv_trained = [x for x in all_lost if x[7] == "inverse model" and x[1]]
+        if inv_trained and all(x[5] in integral for x in inv_trained):
+            text += ("Why, against the inverse model at the trained points: it is fitted at order 3 on those very "
+                     "points and follows their low-pressure part a little better, and net IMEP, MFB50 and the MSE "
+                     "weigh the whole stroke, where a bias of a few hundredths of a bar counts. ")
+        elif inv_trained:
+            gap = max(x[6] - x[8] for x in inv_trained if x[5] == "mean abs theta err deg") if any(
+                x[5] == "mean abs theta err deg" for x in inv_trained) else 0.0
+            text += ("Why, against the inverse model at the trained points: it is fitted at order 3 on those very "
+                     "points and follows their low-pressure part a little better (net IMEP, MFB50, MSE weigh the "
+                     "whole stroke)" + (f"; the angle losses are within {gap:.2f} deg" if gap else "") + ". ")
+        avg = [x for x in all_lost if x[7] == "average cycle"]
+        if avg:
+            vals = []
+            for fname, unit in (("mean abs IMEP err %", "%"), ("mean abs MFB50 err deg", "deg")):
+                v = [x[8] for x in avg if x[5] == fname]
+                if v:
+                    vals.append(f"{fname.split()[2]} {min(v):.2f}-{max(v):.2f} {unit}")
+            text += ("Why, against the average cycle: where it wins, its error is the cycle-to-cycle spread of the "
+                     f"figure ({', '.join(vals) or 'other figures'}), which the reconstruction's own small bias "
+                     "over the stroke can reach; it carries no cycle-by-cycle information. ")
     if prior_text:
         text += ("RAGD learns on the lagged inverse (docs/model.md, *RAGD on a prior*), and most of its accuracy "
                  "is the prior's: the network is " + "; ".join(prior_text) + ", on the same figures; the lagged "
