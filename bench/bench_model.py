@@ -125,11 +125,12 @@ def main():
           f" us/sample   speed-up x{train_numpy_us / train_numba_us:6.1f}   (target <= 2 us)")
     print(f"closed loop     numba {pred_numba_ms:8.3f} M samples/s  numpy {pred_numpy_ms:8.4f}"
           f" M samples/s  speed-up x{pred_numba_ms / pred_numpy_ms:6.1f}   (target >= 5 M/s)")
-    one, four, prior = trainer_per_sample()
+    one, four, prior, prior_s = trainer_per_sample()
     print(f"whole trainer   one point {one:8.3f} us/sample   four points {four:8.3f} us/sample   "
           f"ratio {four / one:5.2f}   (target: ratio ~1; the 2 us target is the RAGD step's, above)")
-    print(f"on the prior    four points {prior:8.3f} us/sample   ratio to four points without it {prior / four:5.2f}"
-          "   (the lagged inverse fitted once, its pressure subtracted once)")
+    print(f"on the prior    four points {prior:8.3f} us/sample   ratio to four points without it {prior / four:5.2f};"
+          f"   the prior's fit + predictions once {prior_s:.2f} s (of a 1000-epoch run's "
+          f"~{four * 1000 * 10 * 720 / 1e6:.0f} s)")
     for name, (fit_ms, pred_ms) in inverse_model_speed().items():
         print(f"{name:15s} fit {fit_ms:8.3f} M samples/s (training + validation cycles, ridge search)   "
               f"prediction {pred_ms:8.3f} M samples/s   (RAGD closed loop {pred_numba_ms:.2f} M/s)")
@@ -141,16 +142,17 @@ def trainer_per_sample(n_epochs: int = 40):
     The four-point set is four synthetic operating points (speed 1000-2000 rpm scaled
     traces), concatenated and split into interleaved blocks as ``crankpress train A B C D``
     does (:func:`crankpress.model.multi.interleaved_blocks`); the one-point set has the same
-    number of training and validation cycles; the third figure is the four points with RAGD
-    on the lagged inverse (:class:`crankpress.model.ragd.RagdEstimator` with a prior, the
-    prior's fit and predictions included). Returns (one_us, four_us, four_on_prior_us).
+    number of training and validation cycles; then the four points with RAGD on the lagged
+    inverse (what :class:`crankpress.model.ragd.RagdEstimator` with a prior does): the
+    network's training per sample, and the prior's fit and predictions, once, in seconds.
+    Returns (one_us, four_us, four_on_prior_us, prior_s).
     """
     import sys
     from pathlib import Path
 
     from crankpress.model.baselines import LaggedInverse
     from crankpress.model.multi import interleaved_blocks
-    from crankpress.model.ragd import RagdConfig, RagdEstimator, train_narx
+    from crankpress.model.ragd import RagdConfig, train_narx
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from synth_helpers import synthetic_cycles
@@ -181,13 +183,17 @@ def trainer_per_sample(n_epochs: int = 40):
             train_narx(ut, dt, uv, dv, cfg, rc)
             best = min(best, time.perf_counter() - t0)
         out[name] = best / (n_epochs * 10 * ut.shape[1]) * 1e6
+    # on the prior: what RagdEstimator(prior=LaggedInverse).fit does, its two parts timed apart
     ut, dt, uv, dv = sets["four points"]
-    best = np.inf
+    best, best_prior = np.inf, np.inf
     for _ in range(2):
         t0 = time.perf_counter()
-        RagdEstimator(cfg, rc, prior=LaggedInverse(omega_index=1, alpha_index=0)).fit(ut, dt, uv, dv)
-        best = min(best, time.perf_counter() - t0)
-    return out["one point"], out["four points"], best / (n_epochs * 10 * ut.shape[1]) * 1e6
+        prior = LaggedInverse(omega_index=1, alpha_index=0).fit(ut, dt, uv, dv)
+        base_tr, base_val = prior.predict(ut), prior.predict(uv)
+        t1 = time.perf_counter()
+        train_narx(ut, dt, uv, dv, cfg, rc, base_train=base_tr, base_val=base_val)
+        best, best_prior = min(best, time.perf_counter() - t1), min(best_prior, t1 - t0)
+    return out["one point"], out["four points"], best / (n_epochs * 10 * ut.shape[1]) * 1e6, best_prior
 
 
 def inverse_model_speed():

@@ -557,9 +557,18 @@ class LaggedInverse(InverseModel):
         """As :meth:`InverseModel.to_dict`, with ``lags_deg``."""
         return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg]}
 
+    def __post_init__(self):
+        super().__post_init__()
+        bad = [lag for lag in self.lags_deg if not 0.0 < float(lag) <= 360.0]
+        if bad or not float(self.step_deg) > 0.0:
+            raise ValueError(f"lags_deg {list(self.lags_deg)} must lie in (0, 360] deg and step_deg "
+                             f"{self.step_deg} be > 0")
+
     @classmethod
     def _n_vars(cls, data: dict) -> int:
         step = float(data["step_deg"])
+        if not step > 0.0:
+            raise ValueError(f"step_deg is {step}; it must be > 0")
         lags = {max(1, int(round(float(lag) / step))) for lag in data["lags_deg"]}
         return 3 - (data["omega_index"] is None) + len(lags)
 

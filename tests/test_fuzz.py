@@ -208,8 +208,9 @@ def inputs(tmp_path_factory):
     proc = d / "proc.mcap"
     assert cli.main(["process", str(raw), "--encoder", str(enc), "-o", str(proc)]) == 0
     model = d / "m"
+    # on the lagged prior: the model files then hold every estimator kind, the prior nested in the main file
     assert cli.main(["train", str(proc), "-o", str(model), "--epochs", "3", "--hidden", "4", "--train-cycles", "10",
-                     "--val-cycles", "5", "--quiet"]) == 0
+                     "--val-cycles", "5", "--prior", "lagged", "--quiet"]) == 0
     tdms = d / "bed.tdms"
     _write_tdms(tdms, open_recording(short))
     tutorial = (Path(__file__).resolve().parents[1] / "docs" / "tutorial.md").read_text()

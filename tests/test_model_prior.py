@@ -70,6 +70,14 @@ def test_lagged_inverse_recovers_an_exactly_linear_system():
     assert np.sqrt(np.mean((short.predict(u_te) - d_te) ** 2)) > 1e3 * np.sqrt(np.mean((p - d_te) ** 2))
 
 
+def test_lags_outside_a_cycle_are_refused():
+    for lags in ((0.0,), (-3.0,), (1e300,), (float("inf"),), (float("nan"),)):
+        with pytest.raises(ValueError, match="lags_deg"):
+            LaggedInverse(lags_deg=lags)
+    with pytest.raises(ValueError, match="step_deg"):
+        LaggedInverse(step_deg=0.0)
+
+
 def test_lags_are_whole_samples_of_the_grid():
     assert LaggedInverse(step_deg=2.0, lags_deg=(3.0, 6.0, 10.0, 15.0, 20.0)).lag_samples() == (2, 3, 5, 8, 10)
     assert LaggedInverse(step_deg=2.0, lags_deg=(0.5, 1.0, 2.0)).lag_samples() == (1,)
