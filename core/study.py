@@ -975,8 +975,11 @@ def write_report(study) -> str:
         L.append("## Acceptance (accuracy items of issue 16): one model across the operating map, two engines\n")
         L.append("The multi-condition model (velocity + acceleration, trained on "
                  + ", ".join(f"{p[0]:g}/{p[1]:g}" for p in s["grid_points"])
-                 + ") on each simulated engine, for every weight seed; the tables per engine are under "
-                 "*The multi-condition model on every engine*.\n")
+                 + ") on each simulated engine, for every weight seed"
+                 + ("; RAGD learns on the lagged inverse as its prior (the network models what the linear map "
+                    "misses), and the lagged inverse alone is scored beside it"
+                    if s.get("grid_prior", "none") != "none" else "")
+                 + "; the tables per engine are under *The multi-condition model on every engine*.\n")
         L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
         for crit, val, ok in rows16:
             L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
