@@ -101,10 +101,15 @@ def test_killed_command_leaves_nothing_that_looks_complete(files, blf, tmp_path,
         _whole(name, out)
     rng = np.random.default_rng(abs(hash(name)) % 2**32)
     outcomes = {"killed": 0, "finished": 0}
-    for i in range(N_KILLS):
+    need = min(N_KILLS, 2) * 0.5
+    i = -1
+    # N_KILLS kill points; more (up to 3 N_KILLS) while too few landed before the end, as
+    # happens when the reference run was slowed by the machine and every kill comes late
+    while (i := i + 1) < N_KILLS or (outcomes["killed"] < need and i < 3 * N_KILLS):
         work = tmp_path / f"k{i}"
         work.mkdir()
         argv, outs = _argv(name, files, work / "out")
+        t_start = time.monotonic()
         proc = subprocess.Popen([sys.executable, "-m", "crankpress", *argv], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE)
         delay = float(rng.uniform(0.3, 1.05)) * run_s
@@ -113,6 +118,8 @@ def test_killed_command_leaves_nothing_that_looks_complete(files, blf, tmp_path,
         except subprocess.TimeoutExpired:
             os.kill(proc.pid, signal.SIGKILL)
         rc = proc.wait(timeout=60)
+        if rc == 0:  # a run that beat its kill: the next kill points are drawn over its run time
+            run_s = min(run_s, time.monotonic() - t_start)
         left = sorted(p.name for p in work.iterdir())
         if rc == 0:
             outcomes["finished"] += 1
@@ -130,7 +137,7 @@ def test_killed_command_leaves_nothing_that_looks_complete(files, blf, tmp_path,
             continue
         if name == "record":
             _check_killed_recording(work, ref_dir / "out.mcap")
-    assert outcomes["killed"] >= min(N_KILLS, 2) * 0.5, outcomes
+    assert outcomes["killed"] >= need, outcomes
 
 
 def _check_killed_recording(work, ref):
