@@ -78,10 +78,11 @@ def add_demo(sub) -> None:
             "coast-down and the test points, calibrate the encoder, process every point, train "
             "the RAGD NARX network on crank velocity + acceleration at the first point (the paper's "
             "single-point protocol), score it on unseen cycles at every point beside the baselines "
-            "(teacher-forced training, the physical inverse, the average cycle, the inverse model) "
-            "and print the results with the paper's figures. Then train a multi-condition model "
-            "over four operating points (1000/10, 1000/20, 2000/10, 2000/20 rpm/Nm, as the "
-            "\"multi\" job of `crankpress study`) and score it at the unseen 1500 rpm 15 Nm inside "
+            "(teacher-forced training, the physical inverse, the average cycle, the inverse model, "
+            "the lagged inverse) and print the results with the paper's figures. Then train a "
+            "multi-condition model over four operating points (1000/10, 1000/20, 2000/10, 2000/20 "
+            "rpm/Nm, as the \"multi\" job of `crankpress study`: RAGD learning on the lagged "
+            "inverse) and score it at the unseen 1500 rpm 15 Nm inside "
             "that range, beside the baselines and the single-point model there, and on the unseen "
             "cycles of its trained points. Write a Rerun view. Existing recordings and models in "
             "--out-dir are reused; the results go to OUT_DIR/results.json."
@@ -255,7 +256,8 @@ def run_demo(args) -> int:
 
     if multi:
         print(f"\n== 6/{n_steps} multi-condition model: RAGD on velocity + acceleration over "
-              f"{' '.join(f'{r:g}/{n:g}' for r, n in grid)} rpm/Nm ({m_epochs} epochs)")
+              f"{' '.join(f'{r:g}/{n:g}' for r, n in grid)} rpm/Nm ({m_epochs} epochs), learning on the "
+              "lagged inverse (a linear map of speed, acceleration and earlier accelerations)")
         results["multi"] = _multi_stage(args, out, grid, grid_data, m_epochs, bundle, points[0])
 
     from .recording.output import atomic_output
@@ -298,8 +300,13 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     inputs = MULTI[2]
     ms, scaling = multi_condition_data(sets, s, names=[p.name for p in paths])
     model_path = out / f"model_multi_{args.effort}.json"
-    if model_path.exists():
-        bundle = load_bundle(model_path)
+    want_prior = "none" if s.grid_prior == "none" else "lagged_inverse"
+    bundle = load_bundle(model_path) if model_path.exists() else None
+    if bundle is not None and bundle.provenance.get("prior", "none") != want_prior:
+        print(f"  {model_path} was trained on prior {bundle.provenance.get('prior', 'none')!r}, not "
+              f"{want_prior!r} (an older demo): training anew")
+        bundle = None
+    if bundle is not None:
         print(f"  reusing {model_path} (delete it to train anew)")
     else:
         narx, ragd = model_configs(s, inputs, None, args.seed, cycle_theta0_deg(ms.cycles))

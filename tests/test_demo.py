@@ -214,3 +214,20 @@ def test_quick_demo_results_are_refused_by_the_check(quick, tmp_path):
     d, res, _, _ = quick
     out = _check(tmp_path, res)
     assert out.returncode == 2 and "effort 'quick'" in out.stderr
+
+
+def test_a_multi_model_of_an_older_demo_is_trained_anew(quick, capsys):
+    """A model_multi file written before the lagged prior is not reused as if it were today's."""
+    d = quick[0]
+    model = d / "model_multi_quick.json"
+    doc = json.loads(model.read_text())
+    assert doc["provenance"]["prior"] == "lagged_inverse" and doc["format"] == "crankpress.narx/2"
+    argv = ["demo", "--effort", "quick", "--points", "1000/10", "--out-dir", str(d), "-q", "--viewer", "none"]
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "reusing" in capsys.readouterr().out  # today's model is reused
+    doc["provenance"]["prior"] = "none"
+    model.write_text(json.dumps(doc))
+    assert main(argv) == 0
+    assert "(an older demo): training anew" in capsys.readouterr().out
+    assert json.loads(model.read_text())["provenance"]["prior"] == "lagged_inverse"
