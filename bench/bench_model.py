@@ -77,7 +77,7 @@ def main():
 
     K.ragd_presentation(WT, Vn, us[:100], ds[:100], x, DV, DW, pos, hyp, False, *args())
     best = np.inf
-    for _ in range(3):
+    for _ in range(7):  # best of 7 short runs: this VM's neighbours slow single runs by up to 40 %
         t0 = time.perf_counter()
         K.ragd_presentation(WT, Vn, us, ds, x, DV, DW, pos, hyp, False, *args())
         best = min(best, time.perf_counter() - t0)
