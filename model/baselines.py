@@ -527,7 +527,7 @@ class LaggedInverse(InverseModel):
 
     orders: tuple = (1,)
     window_degs: tuple = (1.0,)
-    lags_deg: tuple = (3.0, 6.0, 10.0, 15.0, 20.0)
+    lags_deg: tuple = (2.0, 4.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 60.0, 90.0)
 
     def lag_samples(self) -> tuple:
         """The lags in samples of the grid, ascending."""

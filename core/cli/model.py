@@ -93,7 +93,7 @@ def add_train(sub) -> None:
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
     p.add_argument("--prior", choices=("auto", "none", "lagged"), default="auto",
                    help="what the network learns on: none (the network alone, the paper's model), lagged (a "
-                        "linear inverse with accelerations 3-20 deg earlier is fitted first and the network "
+                        "linear inverse with accelerations 2-90 deg earlier is fitted first and the network "
                         "learns its residual; far better across operating points, docs/model.md) or auto "
                         "(lagged with several recordings, none with one); default %(default)s")
     p.add_argument("--no-baselines", action="store_true", help="train RAGD only")
