@@ -291,7 +291,7 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     from .cli.model import _progress_bar
     from .model.evaluate import format_table
     from .model.multi import VALIDITY_KEY, validity_range
-    from .model.workflow import cycle_theta0_deg, evaluate, load_bundle, save_bundle, train_bundle
+    from .model.workflow import cycle_theta0_deg, evaluate, load_bundle, make_prior, save_bundle, train_bundle
     from .study import GRID_DATA_SEED, MULTI, StudySettings, model_configs, multi_condition_data
 
     s = replace(StudySettings(), epochs=epochs)
@@ -300,7 +300,7 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     inputs = MULTI[2]
     ms, scaling = multi_condition_data(sets, s, names=[p.name for p in paths])
     model_path = out / f"model_multi_{args.effort}.json"
-    want_prior = "none" if s.grid_prior == "none" else "lagged_inverse"
+    want_prior = getattr(make_prior(s.grid_prior, inputs, 1.0), "kind", "none")  # as train_bundle records it
     bundle = load_bundle(model_path) if model_path.exists() else None
     if bundle is not None and bundle.provenance.get("prior", "none") != want_prior:
         print(f"  {model_path} was trained on prior {bundle.provenance.get('prior', 'none')!r}, not "

@@ -333,15 +333,13 @@ class InverseModel:
             p = p + cols[f] * coef_rows[:, f]
         return p
 
-    #: Input rows before a segment that :meth:`_variables` needs (jerk: two).
-    n_history: ClassVar[int] = 2
-
     def _record_variables(self, u) -> np.ndarray:
         flat = np.asarray(u, dtype=np.float64).reshape(-1, np.shape(u)[-1])
         return self._variables(flat, np.repeat(flat[:1], self._history_rows(), axis=0))
 
     def _history_rows(self) -> int:
-        return self.n_history
+        """Input rows before a segment that :meth:`_variables` needs (jerk: two)."""
+        return 2
 
     # ---- fitting ---------------------------------------------------------------------
 
@@ -529,9 +527,13 @@ class LaggedInverse(InverseModel):
     window_degs: tuple = (1.0,)
     lags_deg: tuple = (2.0, 4.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 60.0, 90.0)
 
+    @staticmethod
+    def _samples(lags_deg, step_deg: float) -> tuple:
+        return tuple(sorted({max(1, int(round(float(lag) / step_deg))) for lag in lags_deg}))
+
     def lag_samples(self) -> tuple:
         """The lags in samples of the grid, ascending."""
-        return tuple(sorted({max(1, int(round(float(lag) / self.step_deg))) for lag in self.lags_deg}))
+        return self._samples(self.lags_deg, self.step_deg)
 
     def _history_rows(self) -> int:
         lags = self.lag_samples()
@@ -569,8 +571,7 @@ class LaggedInverse(InverseModel):
         step = float(data["step_deg"])
         if not step > 0.0:
             raise ValueError(f"step_deg is {step}; it must be > 0")
-        lags = {max(1, int(round(float(lag) / step))) for lag in data["lags_deg"]}
-        return 3 - (data["omega_index"] is None) + len(lags)
+        return 3 - (data["omega_index"] is None) + len(cls._samples(data["lags_deg"], step))
 
     @classmethod
     def _extra_fields(cls, data: dict) -> dict:
