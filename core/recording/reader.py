@@ -3,6 +3,11 @@
 :func:`open_recording` checks that a file is a complete crankpress recording of a format
 version this release reads, and says what to do when it is not (not MCAP, another
 tool's MCAP, cut off by a crash, newer format).
+
+Messages are decoded with the schema the file embeds (:func:`crankpress.recording.codec.decoder_for_schema`),
+so files written with fewer or more fields than this release knows still read. Reading
+some topics of a complete file goes through its summary's chunk index and opens only the
+chunks that hold them; a file without a usable summary (cut off) is read as a stream.
 """
 
 from __future__ import annotations
@@ -13,10 +18,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from zstandard import ZstdError
 
 from .. import FORMAT_VERSION
@@ -26,10 +33,9 @@ from .schema import PACKAGE
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
-
-
 #: What the mcap reader raises on a damaged file (bad lengths, CRCs, zstd frames, cut-off records).
 _DAMAGE = (McapError, EOFError, ValueError, OSError, OverflowError, struct.error, ZstdError)
+
 
 class RecordingError(ValueError):
     """A file cannot be read as a crankpress recording; the message names file and cause."""
@@ -61,6 +67,7 @@ class Recording:
         self.root = root
         self.format_version = int(root.get("format_version", "0"))
         self.complete = complete
+        self._summary = None  # read on first use; False: none usable
 
     # -- records --------------------------------------------------------------
     def _records(self) -> Iterator:
@@ -73,38 +80,69 @@ class Recording:
                 if self.complete:
                     raise RecordingError(f"{self.path}: damaged at byte {f.tell()}: {exc}") from exc
 
-    def iter_messages(self, topics=None) -> Iterator[tuple[str, int, object]]:
-        """Yield ``(topic, log_time_ns, block)`` for every message, in file order."""
+    def iter_messages(self, topics=None, *, indexed: bool = True) -> Iterator[tuple[str, int, object]]:
+        """Yield ``(topic, log_time_ns, block)`` for every message (of ``topics``), in file order.
+
+        With ``topics`` given and a complete file, only the chunks that the summary's chunk
+        index lists for them are read (``indexed=False``: every record, as for a cut-off
+        file); the messages are the same, in the same order.
+        """
         wanted = set(topics) if topics is not None else None
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+        summary = self._index() if wanted is not None and indexed else None
+        if summary is None:
+            yield from self._streamed(wanted)
+        else:
+            yield from self._indexed(summary, wanted)
+
+    def _streamed(self, wanted) -> Iterator[tuple[str, int, object]]:
+        channels = _Channels(self.path)
         for record in self._records():
             if isinstance(record, Schema):
-                schemas[record.id] = record.name
+                channels.schemas[record.id] = record
             elif isinstance(record, Channel):
-                name = schemas.get(record.schema_id, "")
-                if not name.startswith(PACKAGE + "."):
-                    raise RecordingError(
-                        f"{self.path}: topic {record.topic} has schema {name!r}, "
-                        "which is not a crankpress message"
-                    )
-                channels[record.id] = (record.topic, name[len(PACKAGE) + 1 :])
+                channels.add(record)
             elif isinstance(record, Message):
-                if record.channel_id not in channels:
-                    raise RecordingError(f"{self.path}: message {record.sequence} (log time {record.log_time} ns) "
-                                         f"names channel {record.channel_id}, which no record before it defines; "
-                                         "the file is damaged: try `crankpress recover`")
-                topic, message = channels[record.channel_id]
-                if wanted is not None and topic not in wanted:
-                    continue
+                decoded = channels.decode(record, wanted)
+                if decoded is not None:
+                    yield decoded
+
+    def _index(self):
+        """The summary, when the file is complete and has a chunk index (else None)."""
+        if not self.complete:
+            return None
+        if self._summary is None:
+            try:
+                with open(self.path, "rb") as f:
+                    summary = make_reader(f).get_summary()
+            except _DAMAGE:
+                summary = None
+            self._summary = summary if summary is not None and summary.chunk_indexes else False
+        return self._summary or None
+
+    def _indexed(self, summary, wanted) -> Iterator[tuple[str, int, object]]:
+        channels = _Channels(self.path)
+        channels.schemas.update(summary.schemas)
+        for channel in summary.channels.values():
+            channels.add(channel)
+        ids = {cid for cid, ch in summary.channels.items() if ch.topic in wanted}
+        with open(self.path, "rb") as f:
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                if index.message_index_offsets and ids.isdisjoint(index.message_index_offsets):
+                    continue  # the chunk holds none of the topics
                 try:
-                    block = codec.decode(message, record.data)
-                except Exception as exc:
-                    raise RecordingError(
-                        f"{self.path}: message {record.sequence} on {topic} "
-                        f"(log time {record.log_time} ns) cannot be decoded: {exc}"
-                    ) from exc
-                yield topic, record.log_time, block
+                    records = _chunk_records(f, index, ids)
+                except _DAMAGE as exc:
+                    raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: {exc}; "
+                                         "see `crankpress info`") from exc
+                for record in records:
+                    if isinstance(record, Schema):
+                        channels.schemas.setdefault(record.id, record)
+                    elif isinstance(record, Channel) and record.id not in channels.channels:
+                        channels.add(record)
+                    elif isinstance(record, Message):
+                        decoded = channels.decode(record, wanted)
+                        if decoded is not None:
+                            yield decoded
 
     def blocks(self, topic: str) -> list:
         """All blocks of one topic, in order."""
@@ -154,6 +192,87 @@ class Recording:
             return stats.message_start_time, stats.message_end_time
         times = [t for _, t, _ in self.iter_messages()]
         return (min(times), max(times)) if times else (0, 0)
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
+
+
+def _chunk_records(f, index, ids: set) -> list:
+    """The records of one chunk (its CRC checked) that a read of channels ``ids`` needs: through
+    the chunk's message indexes only their messages, in file order; without indexes, all."""
+    f.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and the length
+    chunk = Chunk.read(ReadDataStream(f))
+    wanted = [cid for cid in index.message_index_offsets if cid in ids]
+    if not index.message_index_offsets:
+        return breakup_chunk(chunk, validate_crc=True)
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    offsets = []
+    for cid in wanted:
+        f.seek(index.message_index_offsets[cid])
+        head = f.read(9)
+        if len(head) != 9 or head[0] != Opcode.MESSAGE_INDEX:
+            raise McapError(f"no message index of channel {cid} at byte {index.message_index_offsets[cid]}")
+        entries = MessageIndex.read(ReadDataStream(f))
+        if entries.channel_id != cid:
+            raise McapError(f"the message index at byte {index.message_index_offsets[cid]} is of channel "
+                            f"{entries.channel_id}, the chunk index says {cid}")
+        offsets += [offset for _, offset in entries.records]
+    records = []
+    for offset in sorted(offsets):
+        opcode, length, channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, offset)
+        end = offset + 9 + length
+        if opcode != Opcode.MESSAGE or length < 22 or end > size:
+            raise McapError(f"the message index points at byte {offset} of the chunk, which holds no message")
+        records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                               publish_time=publish_time, data=data[offset + 9 + 22:end]))
+    return records
+
+
+class _Channels:
+    """The channels of one read and, built on first use, the decoder of each (from the
+    schema the file embeds for it)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, tuple[str, Schema]] = {}
+        self.decoders: dict[int, object] = {}
+
+    def add(self, channel: Channel) -> None:
+        schema = self.schemas.get(channel.schema_id)
+        name = schema.name if schema is not None else ""
+        if not name.startswith(PACKAGE + "."):
+            raise RecordingError(
+                f"{self.path}: topic {channel.topic} has schema {name!r}, which is not a crankpress message"
+            )
+        self.channels[channel.id] = (channel.topic, schema)
+
+    def decode(self, record: Message, wanted) -> tuple[str, int, object] | None:
+        """``(topic, log time, block)`` of a message, None when its topic is not wanted."""
+        known = self.channels.get(record.channel_id)
+        if known is None:
+            raise RecordingError(f"{self.path}: message {record.sequence} (log time {record.log_time} ns) "
+                                 f"names channel {record.channel_id}, which no record before it defines; "
+                                 "the file is damaged: try `crankpress recover`")
+        topic, schema = known
+        if wanted is not None and topic not in wanted:
+            return None
+        decoder = self.decoders.get(record.channel_id)
+        if decoder is None:
+            try:
+                decoder = codec.decoder_for_schema(schema.name, bytes(schema.data))
+            except codec.CodecError as exc:
+                raise RecordingError(f"{self.path}: topic {topic}: {exc}") from exc
+            self.decoders[record.channel_id] = decoder
+        try:
+            block = decoder(record.data)
+        except Exception as exc:
+            raise RecordingError(
+                f"{self.path}: message {record.sequence} on {topic} "
+                f"(log time {record.log_time} ns) cannot be decoded: {exc}"
+            ) from exc
+        return topic, record.log_time, block
 
 
 def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
