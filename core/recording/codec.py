@@ -275,15 +275,15 @@ def decoder_for_schema(schema_name: str, schema_data: bytes) -> Callable[[bytes]
     """A function decoding messages of an MCAP schema (``crankpress.v1.<Message>``, protobuf
     ``FileDescriptorSet`` bytes) into blocks, by the schema's own field numbers.
 
-    Built once per schema (cached); a schema identical to this release's takes the
-    prebuilt classes. Raises :class:`CodecError` naming the schema (and the field) when the
+    Built once per schema (cached); a schema identical to this release's, or one without
+    data (nothing to go by), takes this release's prebuilt classes. Raises :class:`CodecError` naming the schema (and the field) when the
     schema is not a crankpress message, cannot be loaded, lacks a field the block needs, or
     declares a field with an incompatible type.
     """
     package, _, name = schema_name.rpartition(".")
     if package != PACKAGE or name not in _PLANS:
         raise CodecError(f"unknown crankpress message {schema_name!r}")
-    if schema_data == _OWN_SCHEMA:
+    if not schema_data or schema_data == _OWN_SCHEMA:
         return _decoder(CLASSES[name], _PLANS[name])
     try:
         descriptor = _pool(schema_data).FindMessageTypeByName(schema_name)
