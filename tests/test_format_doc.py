@@ -1,11 +1,15 @@
-"""The format document carries the schemas the code writes, and the example in it runs."""
+"""The format document carries the schemas the code writes, the defaults its readers use, and the
+example in it runs."""
 
+import ast
+import dataclasses
 import re
 from pathlib import Path
 
 import numpy as np
 
 from crankpress.recording import blocks as B
+from crankpress.recording.codec import BLOCK_CLASSES
 from crankpress.recording.recorder import Recorder
 from crankpress.recording.schema import proto_text
 
@@ -25,3 +29,25 @@ def test_doc_reader_example_runs(tmp_path, monkeypatch):
     scope = {}
     exec(code, scope)
     assert np.array_equal(scope["ticks"], ticks)
+
+
+def test_doc_lists_the_defaults_of_fields_an_older_file_may_lack():
+    """The table of defaults in "Field numbers and schema evolution" is the blocks' own."""
+    expect = {}
+    for name, cls in BLOCK_CLASSES.items():
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                expect[(name, f.name)] = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                expect[(name, f.name)] = f.default_factory()
+    rows = re.findall(r"^\| `(\w+)` \| `(\w+)` \| `([^`]+)` \|$", DOC.read_text(), re.M)
+    assert {(m, f): ast.literal_eval(v) for m, f, v in rows} == expect
+    assert len(expect) == 7
+
+
+def test_doc_indexed_read_figure_names_the_bench():
+    text = DOC.read_text()
+    assert "python bench/bench_reader.py --file run.mcap" in text
+    assert (DOC.parents[1] / "bench" / "bench_reader.py").is_file()
+    gain = re.search(r"\| `/testbed/setpoint` \| 1 \(first chunk only\) \| (\d+) ms \| ([\d.]+) ms \| (\d+)x \|", text)
+    assert gain and float(gain[1]) / float(gain[2]) > 10

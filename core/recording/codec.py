@@ -276,9 +276,10 @@ def decoder_for_schema(schema_name: str, schema_data: bytes) -> Callable[[bytes]
     ``FileDescriptorSet`` bytes) into blocks, by the schema's own field numbers.
 
     Built once per schema (cached); a schema identical to this release's, or one without
-    data (nothing to go by), takes this release's prebuilt classes. Raises :class:`CodecError` naming the schema (and the field) when the
-    schema is not a crankpress message, cannot be loaded, lacks a field the block needs, or
-    declares a field with an incompatible type.
+    data (nothing to go by), takes this release's prebuilt classes. Raises
+    :class:`CodecError` naming the schema (and the field) when the schema is not a
+    crankpress message, cannot be loaded, lacks a field the block needs, or declares a
+    field with an incompatible type.
     """
     package, _, name = schema_name.rpartition(".")
     if package != PACKAGE or name not in _PLANS:
