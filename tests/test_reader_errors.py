@@ -101,3 +101,21 @@ def test_corrupted_chunk_is_reported(tmp_path):
     p.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="c.mcap"):
         list(open_recording(p).iter_messages())
+
+
+def test_topic_reads_of_a_cut_off_file_stream_up_to_the_last_complete_chunk(tmp_path):
+    """A cut-off file has no summary, so no chunk index: a topic read streams, and gives what
+    the whole read gives; the complete file's indexed read gives the same prefix."""
+    p = write_many(tmp_path / "full.mcap")
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rec = open_recording(cut, allow_incomplete=True)
+    part = rec.blocks("/raw/encoder/deg")
+    assert 10 <= len(part) < 30
+    assert [b.first_edge for b in part] == [b.first_edge for _, _, b in rec.iter_messages()]
+    full = open_recording(p).blocks("/raw/encoder/deg")  # through the chunk index
+    assert [b.first_edge for b in full] == [1000 * i for i in range(30)]
+    for a, b in zip(full, part):
+        assert a.ticks.tobytes() == b.ticks.tobytes() and a.time_s == b.time_s
+    assert rec.blocks("/no/such/topic") == open_recording(p).blocks("/no/such/topic") == []
