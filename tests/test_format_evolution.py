@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -54,10 +54,10 @@ def _without(*names):
     return lambda fields: [f for f in fields if f[1] not in names]
 
 
-def _write(path: Path, table: dict, messages) -> Path:
-    """A recording whose schemas are those of ``table``; ``messages``: (topic, message name,
-    protobuf message of ``table``'s classes, log time ns)."""
-    fds = schema.file_descriptor_set_bytes(table)
+def _write(path: Path, table: dict, messages, fds: bytes | None = None) -> Path:
+    """A recording whose schemas are those of ``table`` (or the FileDescriptorSet ``fds``);
+    ``messages``: (topic, message name, protobuf message of the schema's classes, log time ns)."""
+    fds = schema.file_descriptor_set_bytes(table) if fds is None else fds
     with open(path, "wb") as f:
         writer = Writer(f)
         writer.start(profile="crankpress", library="a crankpress of another field table")
@@ -203,6 +203,35 @@ def test_renamed_field_reads_as_absent(tmp_path):
     with pytest.raises(RecordingError, match=r"speed\.mcap: topic /testbed/setpoint: schema crankpress\.v1\."
                        r"Setpoint: field 'speed_rpm' \(double\) is not in the file's schema"):
         open_recording(path).blocks("/testbed/setpoint")
+
+
+def test_compatible_type_changes_read_the_same_values(tmp_path):
+    """A float for a double, another integer type for an integer: the values are the same."""
+    fdp = schema.file_descriptor()
+    F = descriptor_pb2.FieldDescriptorProto
+    changes = {("Setpoint", "load_nm"): F.TYPE_FLOAT, ("CounterBlock", "bits"): F.TYPE_UINT64,
+               ("CounterBlock", "first_edge"): F.TYPE_SINT64}
+    for message in fdp.message_type:
+        for field in message.field:
+            field.type = changes.get((message.name, field.name), field.type)
+    fds = descriptor_pb2.FileDescriptorSet(file=[fdp])
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    cls = {n: message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.full_name(n)))
+           for n in ("Setpoint", "CounterBlock")}
+    counter = cls["CounterBlock"](channel="deg", kind=1, timebase_hz=80e6, bits=32, first_edge=-3, time_s=0.25)
+    counter.ticks.dtype, counter.ticks.data = "<u4", TICKS.tobytes()
+    counter.ticks.shape.append(3)
+    path = _write(tmp_path / "compatible.mcap", schema.MESSAGES, [
+        ("/testbed/setpoint", "Setpoint", cls["Setpoint"](time_s=0.0, speed_rpm=1500.0, load_nm=35.5), 0),
+        ("/raw/encoder/deg", "CounterBlock", counter, 250_000_000),
+    ], fds=fds.SerializeToString())
+    rec = open_recording(path)
+    (setpoint,) = rec.blocks("/testbed/setpoint")
+    assert (setpoint.speed_rpm, setpoint.load_nm, setpoint.mode) == (1500.0, 35.5, "")
+    (back,) = rec.blocks("/raw/encoder/deg")
+    assert (back.kind, back.bits, back.first_edge, back.ticks.tolist()) == (B.CounterKind.EDGE_TIMESTAMP, 32, -3,
+                                                                          TICKS.tolist())
 
 
 def test_golden_file_keeps_the_numbers_of_the_table():
