@@ -3,7 +3,7 @@
 # (every dependency, the test and lint tools included), then crankpress itself, editable.
 #   make lock         re-resolve requirements.lock from the ranges in pyproject.toml
 #   make test-latest  the suite against the newest versions the ranges allow (.venv-latest)
-#   make lint         ruff: lint and import order
+#   make lint         ruff (lint and import order), then mypy on the installed package's sources
 #   make fuzz         the fuzz tests with 1000 mutated files per input kind
 PYTHON ?= python3
 VENV ?= .venv
@@ -29,8 +29,15 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+# mypy checks the package as it is installed (crankpress.*), not the repository's folder names:
+# the package-dir mapping of pyproject.toml is laid out as symlinks in $(VENV)/mypy-src.
+MYPY_SRC := $(VENV)/mypy-src
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	rm -rf $(MYPY_SRC) && mkdir -p $(MYPY_SRC)/crankpress
+	for f in core/*.py core/py.typed core/recording core/cli; do ln -s "$(CURDIR)/$$f" $(MYPY_SRC)/crankpress/; done
+	for d in acquire process model viz; do ln -s "$(CURDIR)/$$d" $(MYPY_SRC)/crankpress/$$d; done
+	MYPYPATH=$(MYPY_SRC) $(BIN)/mypy -p crankpress
 
 # the fuzz and kill tests of `make test`, longer: 1000 mutated files per input kind
 # (tests/test_fuzz.py, tests/test_recover_damage.py) and 20 kills per command (tests/test_kill.py)

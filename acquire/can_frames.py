@@ -13,6 +13,7 @@ All multi-byte fields are little-endian.
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,7 +118,7 @@ def unpack_status(data: bytes) -> StatusInfo:
     return StatusInfo(timer_hz, bits, teeth, missing, version)
 
 
-def pack_classic(seq: int, ticks, gaps) -> bytes:
+def pack_classic(seq: int, ticks: Sequence[int], gaps: Sequence[bool]) -> bytes:
     """8-byte classic tooth frame with one or two teeth.
 
     Parameters
@@ -140,7 +141,7 @@ def pack_classic(seq: int, ticks, gaps) -> bytes:
     return bytes((seq & 0xFF, flags)) + a.to_bytes(3, "little") + b.to_bytes(3, "little")
 
 
-def unpack_classic(data: bytes):
+def unpack_classic(data: bytes) -> tuple[int, list[int], list[bool]]:
     """Classic tooth frame -> ``(seq, ticks list, gaps list)``."""
     if len(data) != 8:
         raise FrameError(f"classic tooth frame must have 8 data bytes, got {len(data)}")
@@ -163,7 +164,7 @@ def fd_length(n_teeth: int) -> int:
     raise FrameError(f"{n_teeth} teeth do not fit one CAN FD frame (at most {FD_MAX_TEETH})")
 
 
-def pack_fd(seq: int, tooth_counter: int, ticks, gaps) -> bytes:
+def pack_fd(seq: int, tooth_counter: int, ticks: Sequence[int] | np.ndarray, gaps: Sequence[bool]) -> bytes:
     """CAN FD tooth frame with 1..14 teeth (32-bit timer values), zero-padded."""
     n = len(ticks)
     if not 1 <= n <= FD_MAX_TEETH or len(gaps) != n:
@@ -178,7 +179,7 @@ def pack_fd(seq: int, tooth_counter: int, ticks, gaps) -> bytes:
     return out + bytes(fd_length(n) - len(out))
 
 
-def unpack_fd(data: bytes):
+def unpack_fd(data: bytes) -> tuple[int, int, np.ndarray, list[bool]]:
     """CAN FD tooth frame -> ``(seq, tooth_counter, ticks ndarray uint32, gaps list)``."""
     if len(data) < _FD_HEADER.size:
         raise FrameError(f"CAN FD tooth frame too short ({len(data)} bytes)")

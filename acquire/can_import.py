@@ -10,11 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
 from .can_stream import ToothStreamDecoder
 from .sources import Option, Source, SourceError
+
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "read_can_log"]
 
@@ -39,7 +43,7 @@ def _open_log(path):
         raise SourceError(f"{path}: cannot open as a CAN log: {exc}") from exc
 
 
-def read_can_log(path) -> Iterator:
+def read_can_log(path: str | Path) -> Iterator[can.Message]:
     """Yield the ``can.Message`` frames of a log file, in file order."""
     path = Path(path)
     n = 0
@@ -81,8 +85,8 @@ class CanLogSource(Source):
     )
     metadata_sections = ("can",)
 
-    def __init__(self, path, *, layout: FrameLayout | None = None, bus_channel: str = "can0",
-                 timer_hz: float | None = None, decoder_kwargs: dict | None = None):
+    def __init__(self, path: str | Path, *, layout: FrameLayout | None = None, bus_channel: str = "can0",
+                 timer_hz: float | None = None, decoder_kwargs: dict | None = None) -> None:
         self.path = Path(path)
         _open_log(self.path).stop()  # a missing or foreign file fails before any output exists
         self.layout = layout or FrameLayout()
@@ -90,9 +94,9 @@ class CanLogSource(Source):
                                           timer_hz=timer_hz, **(decoder_kwargs or {}))
 
     @classmethod
-    def from_options(cls, path, *, bus_channel="can0", tooth_id=FrameLayout.tooth_id,
-                     status_id=FrameLayout.status_id, extended_id=False, fd=False, timer_hz=None,
-                     wheel=FrameLayout.channel) -> CanLogSource:
+    def from_options(cls, path: str | Path, *, bus_channel: str = "can0", tooth_id: int = FrameLayout.tooth_id,
+                     status_id: int = FrameLayout.status_id, extended_id: bool = False, fd: bool = False,
+                     timer_hz: float | None = None, wheel: str = FrameLayout.channel) -> CanLogSource:
         """The source of the log ``path`` from its :attr:`options`."""
         layout = FrameLayout(tooth_id=tooth_id, status_id=status_id, extended=extended_id, fd=fd, channel=wheel)
         return cls(path, layout=layout, bus_channel=bus_channel, timer_hz=timer_hz)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder
@@ -38,7 +39,7 @@ STREAM_OPTIONS = (
 )
 
 
-def layout_from_args(args) -> FrameLayout:
+def layout_from_args(args: Any) -> FrameLayout:
     """The :class:`FrameLayout` of parsed :data:`STREAM_OPTIONS` (any object with those attributes)."""
     return FrameLayout(tooth_id=args.tooth_id, status_id=args.status_id,
                        extended=args.extended_id, fd=args.fd, channel=args.wheel)
@@ -88,7 +89,7 @@ class CanToothSource(Source):
                  bitrate: int | None = None, data_bitrate: int | None = None,
                  timer_hz: float | None = None, duration_s: float | None = None,
                  idle_timeout_s: float = 2.0, start_timeout_s: float = 10.0,
-                 bus_kwargs: dict | None = None, decoder_kwargs: dict | None = None):
+                 bus_kwargs: dict | None = None, decoder_kwargs: dict | None = None) -> None:
         self.interface, self.channel = str(interface), str(channel)
         self.layout = layout or FrameLayout()
         self.timer_hz = timer_hz
@@ -125,9 +126,11 @@ class CanToothSource(Source):
                 "--help` lists the interfaces python-can knows)") from exc
 
     @classmethod
-    def from_options(cls, *, interface=None, channel=None, bitrate=None, data_bitrate=None, duration=None,
-                     idle_timeout=2.0, tooth_id=FrameLayout.tooth_id, status_id=FrameLayout.status_id,
-                     extended_id=False, fd=False, timer_hz=None, wheel=FrameLayout.channel) -> CanToothSource:
+    def from_options(cls, *, interface: str | None = None, channel: str | None = None, bitrate: int | None = None,
+                     data_bitrate: int | None = None, duration: float | None = None, idle_timeout: float = 2.0,
+                     tooth_id: int = FrameLayout.tooth_id, status_id: int = FrameLayout.status_id,
+                     extended_id: bool = False, fd: bool = False, timer_hz: float | None = None,
+                     wheel: str = FrameLayout.channel) -> CanToothSource:
         """The source from its :attr:`options` (``--interface`` and ``--channel`` are required)."""
         if not interface or channel is None:
             raise SourceError("--source can needs --interface NAME and --channel CH")
@@ -136,7 +139,7 @@ class CanToothSource(Source):
                    timer_hz=timer_hz, duration_s=duration, idle_timeout_s=idle_timeout)
 
     @classmethod
-    def recording_stem(cls, *, channel=None, **options) -> str:
+    def recording_stem(cls, *, channel: str | None = None, **options: Any) -> str:
         return f"{cls.name}_{channel or 'run'}"
 
     def metadata(self) -> dict:

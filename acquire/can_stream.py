@@ -19,12 +19,17 @@ path and a log import of the same frames give the same blocks.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numba
 import numpy as np
 
 from ..recording.blocks import CanFrameBlock, Marker, ToothBlock
 from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
 from .sources import SourceError
+
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["ToothStreamDecoder", "FAULT_KINDS"]
 
@@ -98,7 +103,7 @@ class ToothStreamDecoder:
     def __init__(self, layout: FrameLayout | None = None, *, bus_channel: str = "can0",
                  timer_hz: float | None = None, teeth: int | None = None,
                  missing: int | None = None, block_teeth: int = 232,
-                 block_frames: int = 256, reorder_depth: int = 8):
+                 block_frames: int = 256, reorder_depth: int = 8) -> None:
         if block_teeth < 1 or block_frames < 1 or not 1 <= reorder_depth <= 64:
             raise ValueError("need block_teeth >= 1, block_frames >= 1, 1 <= reorder_depth <= 64")
         self.FAULT_KINDS = FAULT_KINDS
@@ -133,7 +138,7 @@ class ToothStreamDecoder:
         self._status_seen = False
 
     # ---- input ----------------------------------------------------------------------
-    def feed_message(self, msg) -> list:
+    def feed_message(self, msg: can.Message) -> list:
         """Feed one ``can.Message``; returns the blocks completed by it."""
         if msg.is_error_frame or msg.is_remote_frame:
             if msg.arbitration_id in self._ids:

@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
-from ..recording.blocks import CounterBlock, Marker
+from ..recording.blocks import Block, CounterBlock, Marker
 from ..recording.recorder import Recorder
+from .sources import Source
 
 
 class StopRecording(KeyboardInterrupt):
     """A signal (SIGINT, SIGTERM, SIGHUP) asking a recording to end like Ctrl-C; ``signal_name`` says which."""
 
-    def __init__(self, signal_name: str):
+    def __init__(self, signal_name: str) -> None:
         super().__init__(signal_name)
         self.signal_name = signal_name
 
@@ -57,8 +59,9 @@ class RecordSummary:
         return self.duration_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
-def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_metadata=None,
-           inputs=(), keep_partial_as=None) -> RecordSummary:
+def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Block], object]] = (),
+           overwrite: bool = False, progress: bool = True, extra_metadata: dict | None = None,
+           inputs: Iterable[str | Path] = (), keep_partial_as: str | Path | None = None) -> RecordSummary:
     """Record every block of ``source`` into a new MCAP file at ``path``.
 
     ``path`` appears only when the source is exhausted (see

@@ -65,7 +65,7 @@ class CsvSource(MappedFileSource):
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv", "sensors")
 
-    def __init__(self, path, mapping, *, block_s: float = 0.1):
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
@@ -184,7 +184,7 @@ class CsvSource(MappedFileSource):
         counters = {t["column"] for t in m.counters.values()}
         cols = self.table.read(names, allow_empty=counters)
 
-        def read(where, table):
+        def read(where: str, table: dict) -> tuple[np.ndarray, dict, float | None]:
             v = cols[table["column"]]
             if where.startswith("counters."):
                 v = v[~np.isnan(v)]
@@ -248,7 +248,7 @@ class CsvSource(MappedFileSource):
 class _UniformTime:
     """Checks that every step of the time column is within 1 % of ``1 / fs``, across blocks."""
 
-    def __init__(self, src: CsvSource, fs: float):
+    def __init__(self, src: CsvSource, fs: float) -> None:
         self.src, self.dt, self.prev = src, 1.0 / fs, None
 
     def feed(self, t_s: np.ndarray, first_line: int) -> None:
@@ -268,7 +268,7 @@ class _UniformTime:
 class _AnalogBlocks:
     """Analogue blocks of ``round(block_s * fs)`` rows, the same however the rows arrive."""
 
-    def __init__(self, src: CsvSource, fs: float):
+    def __init__(self, src: CsvSource, fs: float) -> None:
         self.src, self.fs = src, fs
         self.per = max(1, int(round(src.block_s * fs)))
         self.pending: list = []
@@ -317,7 +317,7 @@ class _EdgeBlocks:
     on how the rows arrive; a window is handed out once a later row has been seen.
     """
 
-    def __init__(self, name: str, table: dict, block_s: float):
+    def __init__(self, name: str, table: dict, block_s: float) -> None:
         self.name, self.t, self.block_s = name, table, block_s
         self.kind = table.get("kind", "teeth")
         self.timer_hz = float(table.get("timer_hz", 80e6))

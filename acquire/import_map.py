@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import re
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +58,10 @@ from .sampled_edges import (
     tooth_block,
 )
 from .sources import Option, Source, SourceError
+
+#: ``read(where, table) -> (values, properties, sample_rate_hz or None)`` of one mapped channel
+#: (``where`` is its place in the mapping, e.g. ``"counters.deg"``); see :func:`build_blocks`.
+ChannelReader = Callable[[str, dict], tuple[np.ndarray, dict, "float | None"]]
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -99,7 +104,7 @@ class ImportMap:
     #: The ``[engine]`` (+ ``[operating_point]``) tables as an engine description, None if absent.
     engine: EngineDescription | None = None
 
-    def entries(self):
+    def entries(self) -> Iterator[tuple[str, dict]]:
         """``(where-in-mapping, table)`` of every mapped source channel."""
         for role, t in self.counters.items():
             yield f"counters.{role}", t
@@ -121,7 +126,8 @@ class MappedFileSource(Source):
     )
 
     @classmethod
-    def from_options(cls, path, *, mapping=None, block_s=0.1) -> MappedFileSource:
+    def from_options(cls, path: str | Path, *, mapping: str | Path | None = None,
+                     block_s: float = 0.1) -> MappedFileSource:
         """The source of ``path``; ``mapping`` (``--map``) is required."""
         if mapping is None:
             raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
@@ -144,7 +150,7 @@ def _check_keys(where, table, allowed):
                               f"(e.g. {key} = \"...\" in quotes)")
 
 
-def load_map(path) -> ImportMap:
+def load_map(path: str | Path) -> ImportMap:
     """Read and validate a mapping TOML file (errors name the offending table/key)."""
     try:
         text = open(path, encoding="utf-8").read()
@@ -306,7 +312,7 @@ def _prop(table, props, key, default):
     return default
 
 
-def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "file") -> list:
+def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file") -> list:
     """Raw blocks of every mapped channel, sorted by time.
 
     Parameters
@@ -453,7 +459,7 @@ def _read_counter(m, role, read, origin):
     return t, kind, tb, bits, ticks, props
 
 
-def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacement:
+def place_counters(m: ImportMap, read: ChannelReader, *, origin: str = "file") -> CounterPlacement:
     """Put every mapped counter train on one time axis, t = 0 at the start trigger.
 
     Edge-timestamp trains share one free-running timebase: the trigger's counter value is
@@ -530,7 +536,7 @@ def sampled_encoder_metadata(m: ImportMap) -> dict:
     return {"trigger_ticks": 0, "note": "sampled encoder signals: ticks count from the file's first sample"}
 
 
-def counters_metadata(m: ImportMap, read, *, origin: str = "file") -> dict:
+def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file") -> dict:
     """The ``sensors.counters`` metadata of an import: each train's mapping table, with the
     resolved ``trigger_ticks`` and period trains' ``first_edge_ticks`` (see :func:`place_counters`)."""
     out = {r: dict(t) for r, t in m.counters.items()}

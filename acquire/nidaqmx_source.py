@@ -13,9 +13,10 @@ package or the NI driver is missing, :class:`NidaqmxSource` fails with one clear
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,7 @@ class DaqmxConfig:
     buffer_s: float = 10.0
 
     @classmethod
-    def from_toml(cls, path) -> DaqmxConfig:
+    def from_toml(cls, path: str | Path) -> DaqmxConfig:
         """Read ``[trigger]``, ``[[counter]]`` and ``[analog]`` (+ ``[[analog.channel]]``).
 
         A missing, unreadable, non-TOML, empty or invalid file is a :class:`SourceError`
@@ -170,7 +171,7 @@ def _walk(obj, path):
     return obj
 
 
-def apply_plan(module, tasks: dict, steps) -> None:
+def apply_plan(module: Any, tasks: dict, steps: Iterable[TaskStep]) -> None:
     """Apply ``steps`` to ``tasks`` (name -> task object) of a DAQmx-like ``module``."""
     for s in steps:
         task = tasks[s.task]
@@ -182,7 +183,7 @@ def apply_plan(module, tasks: dict, steps) -> None:
             getattr(target, last)(**{k: _resolve(module, v) for k, v in s.kwargs.items()})
 
 
-def counter_block_from_read(role: str, periods_ticks, first_edge: int, time_s: float,
+def counter_block_from_read(role: str, periods_ticks: np.ndarray, first_edge: int, time_s: float,
                             timebase_hz: float = 80e6) -> CounterBlock:
     """A PERIOD :class:`CounterBlock` from one counter read (uint32 ticks)."""
     p = np.asarray(periods_ticks)
@@ -198,7 +199,7 @@ def analog_channels(a: AnalogTaskConfig) -> tuple:
                  for role, _, unit, upv, uoff, sensor in a.channels)
 
 
-def analog_block_from_read(channels: tuple, codes_ch_by_n, sample_rate_hz: float,
+def analog_block_from_read(channels: tuple, codes_ch_by_n: np.ndarray, sample_rate_hz: float,
                            first_sample: int) -> AnalogBlock:
     """An :class:`AnalogBlock` from an unscaled read (int16, shape (n_channels, n))."""
     c = np.asarray(codes_ch_by_n)
@@ -220,11 +221,11 @@ class NidaqmxSource(Source):
     )
     metadata_sections = ("nidaqmx",)
 
-    def __init__(self, config: DaqmxConfig, *, duration_s: float | None = None):
+    def __init__(self, config: DaqmxConfig, *, duration_s: float | None = None) -> None:
         config.validate()
         self.config = config
         self.duration_s = duration_s
-        self._tasks = {}
+        self._tasks: dict[str, Any] = {}
         try:
             import nidaqmx  # noqa: F401
             from nidaqmx.system import System
@@ -237,7 +238,7 @@ class NidaqmxSource(Source):
                               "from ni.com on a machine with the NI hardware") from exc
 
     @classmethod
-    def from_options(cls, *, daq_config=None, duration=None) -> NidaqmxSource:
+    def from_options(cls, *, daq_config: str | Path | None = None, duration: float | None = None) -> NidaqmxSource:
         """The source from its :attr:`options` (``--daq-config`` is required)."""
         if not daq_config:
             raise SourceError("--source nidaqmx needs --daq-config FILE.toml (docs/importing.md)")

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
 
@@ -85,8 +86,8 @@ def _rising_crossings(x, low, high, level, state, out):
     return n_out
 
 
-def extract_edges(x, sample_rate_hz: float, low: float, high: float, *, level=None,
-                  falling: bool = False, t0_s: float = 0.0, state=None):
+def extract_edges(x: ArrayLike, sample_rate_hz: float, low: float, high: float, *, level: float | None = None,
+                  falling: bool = False, t0_s: float = 0.0, state: np.ndarray | None = None) -> np.ndarray:
     """Edge times of a sampled signal.
 
     Parameters
@@ -203,8 +204,9 @@ def _rising_crossings_auto(x, seg_len, level_frac, hyst_frac, state, out):
     return n_out
 
 
-def extract_edges_auto(x, sample_rate_hz: float, *, level_fraction: float = 0.5, hysteresis: float = 0.1,
-                       window_s: float = 0.05, falling: bool = False, t0_s: float = 0.0, state=None):
+def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: float = 0.5, hysteresis: float = 0.1,
+                       window_s: float = 0.05, falling: bool = False, t0_s: float = 0.0,
+                       state: np.ndarray | None = None) -> np.ndarray:
     """Edge times of a sampled signal with thresholds that follow its amplitude.
 
     The thresholds of :func:`extract_edges` are derived from the running range of the
@@ -285,7 +287,7 @@ class WheelGuess:
                 f"({self.teeth}-{self.missing} wheel; {self.share:.0%} of {self.revolutions} revolutions)")
 
 
-def detect_wheel(t_s, *, min_revolutions: int = 3) -> WheelGuess | None:
+def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | None:
     """Teeth and missing teeth of a wheel from its edge times (None if unclear).
 
     A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
@@ -332,7 +334,7 @@ def _neighbour_pitch(p, w=4):
     return np.median(np.delete(win, w, axis=1), axis=1)
 
 
-def merge_split_teeth(t_s, fraction: float = 0.6) -> tuple[np.ndarray, int]:
+def merge_split_teeth(t_s: ArrayLike, fraction: float = 0.6) -> tuple[np.ndarray, int]:
     """Merge the two edges of a split tooth beside the gap into one, at their midpoint.
 
     A pair of edges closer than ``fraction`` of the local pitch (median of the periods
@@ -357,7 +359,7 @@ def merge_split_teeth(t_s, fraction: float = 0.6) -> tuple[np.ndarray, int]:
     return np.delete(out, pair + 1), int(pair.size)
 
 
-def find_gaps(t_s, missing: int = 2, ratio: float | None = None) -> np.ndarray:
+def find_gaps(t_s: ArrayLike, missing: int = 2, ratio: float | None = None) -> np.ndarray:
     """Flag the first tooth after each missing-tooth gap (uint8, 1 = after the gap).
 
     A tooth follows the gap when its period exceeds ``ratio`` times the previous
@@ -377,8 +379,8 @@ def _ticks(t_s, timebase_hz, bits):
     return (np.floor(np.asarray(t_s) * timebase_hz).astype(np.int64) % (1 << bits)).astype(np.uint32)
 
 
-def tooth_block(t_s, gap, *, channel="crank", teeth=60, missing=2, timer_hz=80e6, bits=32,
-                first_tooth=0) -> ToothBlock:
+def tooth_block(t_s: ArrayLike, gap: ArrayLike, *, channel: str = "crank", teeth: int = 60, missing: int = 2,
+                timer_hz: float = 80e6, bits: int = 32, first_tooth: int = 0) -> ToothBlock:
     """A :class:`ToothBlock` from tooth edge times (s): ticks of a virtual ``timer_hz`` timer
     started at t = 0 (the resolution of the interpolated edges, not a conversion)."""
     t = np.asarray(t_s, dtype=np.float64)
@@ -387,7 +389,8 @@ def tooth_block(t_s, gap, *, channel="crank", teeth=60, missing=2, timer_hz=80e6
                       int(missing), float(t[0]) if t.size else 0.0)
 
 
-def counter_block(t_s, *, channel="deg", timebase_hz=80e6, bits=32, first_edge=0) -> CounterBlock:
+def counter_block(t_s: ArrayLike, *, channel: str = "deg", timebase_hz: float = 80e6, bits: int = 32,
+                  first_edge: int = 0) -> CounterBlock:
     """An edge-timestamp :class:`CounterBlock` from encoder edge times (s)."""
     t = np.asarray(t_s, dtype=np.float64)
     return CounterBlock(channel, CounterKind.EDGE_TIMESTAMP, float(timebase_hz), int(bits),

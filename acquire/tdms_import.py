@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ def _raw_dtype(channel) -> np.dtype:
     return np.dtype(nptype) if nptype is not None else np.dtype(object)
 
 
-def daqmx_scaling(channel, group, file) -> tuple:
+def daqmx_scaling(channel: Any, group: Any, file: Any) -> tuple:
     """The DAQmx scale chain of a TDMS channel, as ``(kind, linear, description)``.
 
     ``kind`` is ``None`` (no chain, or the data were stored scaled), ``"linear"`` (every
@@ -101,7 +102,7 @@ class TdmsSource(MappedFileSource):
     description = "LabVIEW / NI TDMS file, channels mapped to roles by --map (needs the tdms extra)"
     metadata_sections = ("tdms", "sensors")
 
-    def __init__(self, path, mapping, *, block_s: float = 0.1):
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
         try:
             import nptdms
         except ImportError as exc:

@@ -16,7 +16,7 @@ import io
 import itertools
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +55,8 @@ class TextTable:
         Text per block of :meth:`chunks` (whole lines; a longer line makes a longer block).
     """
 
-    def __init__(self, path, *, delimiter=None, columns=None, decimal=".", skip_rows=0, chunk_bytes=1 << 19):
+    def __init__(self, path: str | Path, *, delimiter: str | None = None, columns: Sequence[str] | None = None,
+                 decimal: str = ".", skip_rows: int = 0, chunk_bytes: int = 1 << 19) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such file")
@@ -133,7 +134,7 @@ class TextTable:
             raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; its columns: "
                               f"{', '.join(repr(c) for c in self.columns)}") from None
 
-    def chunks(self, names, *, allow_empty=()) -> Iterator[tuple[int, dict]]:
+    def chunks(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> Iterator[tuple[int, dict]]:
         """Yield ``(first line number, {name: float64 array})`` per block of whole lines
         (about ``chunk_bytes`` of text each).
 
@@ -174,7 +175,7 @@ class TextTable:
                 if not block:
                     return
 
-    def read(self, names, *, allow_empty=()) -> dict:
+    def read(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> dict:
         """The whole columns at once (:meth:`chunks` concatenated)."""
         parts = [d for _, d in self.chunks(names, allow_empty=allow_empty)]
         names = list(dict.fromkeys(names))

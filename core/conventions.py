@@ -30,6 +30,7 @@ Units at the API edge
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -69,28 +70,30 @@ def rpm_to_rad_s(speed_rpm: float) -> float:
     return speed_rpm * 2.0 * math.pi / 60.0
 
 
-def rad_s_to_rpm(omega_rad_s):
+def rad_s_to_rpm(omega_rad_s: float | np.ndarray) -> float | np.ndarray:
     """Crank speed in rpm from rad/s (scalar or array)."""
     return omega_rad_s * 60.0 / (2.0 * math.pi)
 
 
-def wrap_local_deg(theta_deg):
+def wrap_local_deg(theta_deg: float | np.ndarray) -> np.ndarray:
     """Wrap an angle (deg) into the cylinder-local range [-360, 360)."""
     return np.mod(np.asarray(theta_deg) + 360.0, CYCLE_DEG) - 360.0
 
 
-def cycle_of(theta_deg, cylinder: int = 1, firing_tdc=FIRING_TDC_DEG):
+def cycle_of(theta_deg: float | np.ndarray, cylinder: int = 1,
+             firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> np.ndarray:
     """Cycle number of ``cylinder`` (1-based) whose 720 deg window holds ``theta_deg``."""
     shifted = np.asarray(theta_deg) - firing_tdc[cylinder - 1] + 360.0
     return np.floor(shifted / CYCLE_DEG).astype(np.int64)
 
 
-def firing_tdc_deg(cycle, cylinder: int, firing_tdc=FIRING_TDC_DEG) -> float:
+def firing_tdc_deg(cycle: int | np.ndarray, cylinder: int,
+                   firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> float:
     """Crank angle (deg) of the firing TDC of ``cylinder`` (1-based) in ``cycle``."""
     return CYCLE_DEG * cycle + firing_tdc[cylinder - 1]
 
 
-def cycle_start_deg(firing_tdc=FIRING_TDC_DEG) -> float:
+def cycle_start_deg(firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> float:
     """Start of the analysis window of engine cycle 0, deg, for an engine with these firing TDCs.
 
     The firing TDC of cylinder 1 minus half the mean firing interval, ``720 / n / 2``, so

@@ -21,10 +21,15 @@ indicated work that the requested brake torque plus friction needs.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from crankpress.engine import EngineGeometry
+
+if TYPE_CHECKING:
+    from .config import CombustionConfig, CrankTrainConfig, GasExchangeConfig, MotoredConfig
 
 __all__ = [
     "local_angle_table_deg",
@@ -50,7 +55,8 @@ def local_angle_table_deg(step_deg: float) -> np.ndarray:
     return -360.0 + step_deg * np.arange(n + 1, dtype=np.float64)
 
 
-def draw_cycle_parameters(rng: np.random.Generator, n_cycles: int, n_cyl: int, comb):
+def draw_cycle_parameters(rng: np.random.Generator, n_cycles: int, n_cyl: int,
+                          comb: CombustionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Draw start of combustion, burn duration and energy factor of every cycle.
 
     Parameters
@@ -74,14 +80,15 @@ def draw_cycle_parameters(rng: np.random.Generator, n_cycles: int, n_cyl: int, c
     return soc, dur, energy
 
 
-def wiebe_fraction(theta_deg, soc_deg, duration_deg, a: float, m: float) -> np.ndarray:
+def wiebe_fraction(theta_deg: ArrayLike, soc_deg: ArrayLike, duration_deg: ArrayLike, a: float, m: float) -> np.ndarray:
     """Wiebe mass fraction burned (broadcasting ``theta`` against per-cycle arrays)."""
     s = np.clip((theta_deg - soc_deg) / duration_deg, 0.0, None)
     return 1.0 - np.exp(-a * s ** (m + 1.0))
 
 
-def pressure_traces_bar(geom: EngineGeometry, comb, gx, theta_deg, p_man_bar,
-                        heat_j, soc_deg, duration_deg, p_exh_bar=None) -> np.ndarray:
+def pressure_traces_bar(geom: EngineGeometry, comb: CombustionConfig, gx: GasExchangeConfig, theta_deg: np.ndarray,
+                        p_man_bar: float, heat_j: ArrayLike, soc_deg: ArrayLike, duration_deg: ArrayLike,
+                        p_exh_bar: float | None = None) -> np.ndarray:
     """Absolute cylinder pressure traces, bar, one row per cycle.
 
     Parameters
@@ -142,7 +149,8 @@ def _open_phases(gx, theta_deg, i_ivc, i_evo, p_man_bar, p_exh, p_evo, out) -> N
     out[:, :i_ivc] = (p_exh + (p_man_bar - p_exh) * w_in)[None, :]
 
 
-def motored_trace_bar(geom: EngineGeometry, gx, mot, theta_deg, speed_rpm: float,
+def motored_trace_bar(geom: EngineGeometry, gx: GasExchangeConfig, mot: MotoredConfig, theta_deg: np.ndarray,
+                      speed_rpm: float,
                       crankcase_pressure_bar: float) -> np.ndarray:
     """Absolute pressure of one motored cycle (no combustion) on the local angle table, bar.
 
@@ -166,7 +174,7 @@ def motored_trace_bar(geom: EngineGeometry, gx, mot, theta_deg, speed_rpm: float
     return out
 
 
-def cycle_metrics(geom: EngineGeometry, theta_deg, p_bar) -> dict:
+def cycle_metrics(geom: EngineGeometry, theta_deg: np.ndarray, p_bar: np.ndarray) -> dict:
     """Per-cycle figures of pressure traces on the local angle table.
 
     Returns
@@ -202,14 +210,14 @@ def cycle_metrics(geom: EngineGeometry, theta_deg, p_bar) -> dict:
     }
 
 
-def friction_torque_nm(geom: EngineGeometry, crank, speed_rpm):
+def friction_torque_nm(geom: EngineGeometry, crank: CrankTrainConfig, speed_rpm: ArrayLike) -> float | np.ndarray:
     """Engine friction torque from the FMEP model, N m (``FMEP Vd / 4 pi``)."""
     nk = np.asarray(speed_rpm) / 1000.0
     fmep_bar = crank.fmep_c0_bar + crank.fmep_c1_bar * nk + crank.fmep_c2_bar * nk * nk
     return fmep_bar * 1e5 * geom.displacement_m3 / (4.0 * math.pi)
 
 
-def heat_per_bar_manifold(geom: EngineGeometry, comb, gx) -> float:
+def heat_per_bar_manifold(geom: EngineGeometry, comb: CombustionConfig, gx: GasExchangeConfig) -> float:
     """Heat released per cycle per bar of manifold pressure, J/bar (energy factor 1)."""
     v_bdc = geom.clearance_volume_m3 + geom.swept_volume_m3
     m_air_per_bar = 1e5 * v_bdc * gx.volumetric_efficiency / (
@@ -217,8 +225,9 @@ def heat_per_bar_manifold(geom: EngineGeometry, comb, gx) -> float:
     return comb.heat_release_efficiency * m_air_per_bar * comb.lhv_j_per_kg / comb.air_fuel_ratio
 
 
-def solve_operating_point(geom, comb, gx, crank, speed_rpm, load_nm, soc_deg,
-                          duration_deg, energy_factor, theta_deg) -> dict:
+def solve_operating_point(geom: EngineGeometry, comb: CombustionConfig, gx: GasExchangeConfig,
+                          crank: CrankTrainConfig, speed_rpm: float, load_nm: float, soc_deg: ArrayLike,
+                          duration_deg: ArrayLike, energy_factor: ArrayLike, theta_deg: np.ndarray) -> dict:
     """Manifold pressure and heat per cycle that deliver the requested brake torque.
 
     Mean indicated torque ``sum_c W_net / (4 pi)`` must equal ``load + friction``.

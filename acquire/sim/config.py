@@ -12,6 +12,8 @@ import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from crankpress.engine import EngineGeometry
 
@@ -340,7 +342,7 @@ class SimConfig:
         return cls(**sections)
 
     @classmethod
-    def from_toml(cls, path) -> SimConfig:
+    def from_toml(cls, path: str | Path) -> SimConfig:
         """Read a TOML file of nested sections (see :meth:`to_toml`)."""
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -356,7 +358,7 @@ class SimConfig:
                 lines.append(f"{key} = {_toml_value(value)}")
         return "\n".join(lines) + "\n"
 
-    def replace(self, **sections) -> SimConfig:
+    def replace(self, **sections: Any) -> SimConfig:
         """Copy with whole sections or ``section={key: value}`` dicts replaced."""
         new = {}
         for name, value in sections.items():

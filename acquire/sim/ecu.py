@@ -16,13 +16,18 @@ untouched. Faults (dropped, duplicated, swapped frames) are injected on purpose 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
 from crankpress.acquire.can_frames import CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic, pack_fd, pack_status
 from crankpress.recording.blocks import TruthKinematics
+
+if TYPE_CHECKING:
+    from .testbed import SimTestBed
 
 __all__ = ["ToothWheelConfig", "EcuConfig", "SimEcu", "tooth_times_from_truth",
            "constant_speed_tooth_times", "inject_faults"]
@@ -59,7 +64,8 @@ class EcuConfig:
     seed: int = 0
 
 
-def tooth_times_from_truth(truth_blocks, wheel: ToothWheelConfig):
+def tooth_times_from_truth(truth_blocks: Iterable[TruthKinematics],
+                           wheel: ToothWheelConfig) -> tuple[np.ndarray, np.ndarray]:
     """Tooth times from ground-truth kinematics on a 1 deg grid.
 
     Parameters
@@ -95,7 +101,8 @@ def tooth_times_from_truth(truth_blocks, wheel: ToothWheelConfig):
     return ts, np.mod(k, wheel.teeth).astype(np.int64)
 
 
-def constant_speed_tooth_times(speed_rpm: float, revolutions: int, wheel: ToothWheelConfig):
+def constant_speed_tooth_times(speed_rpm: float, revolutions: int,
+                               wheel: ToothWheelConfig) -> tuple[np.ndarray, np.ndarray]:
     """Tooth times (s) and positions of a wheel at constant speed, from t = 0."""
     pitch_s = 60.0 / speed_rpm / wheel.teeth
     k = np.arange(revolutions * wheel.teeth)
@@ -115,8 +122,8 @@ class SimEcu:
         Identifiers and variant (classic or FD).
     """
 
-    def __init__(self, t_s, position, *, wheel: ToothWheelConfig | None = None,
-                 ecu: EcuConfig | None = None, layout: FrameLayout | None = None):
+    def __init__(self, t_s: np.ndarray, position: np.ndarray, *, wheel: ToothWheelConfig | None = None,
+                 ecu: EcuConfig | None = None, layout: FrameLayout | None = None) -> None:
         self.wheel = wheel or ToothWheelConfig()
         self.ecu = ecu = ecu or EcuConfig()
         self.layout = layout or FrameLayout()
@@ -131,7 +138,7 @@ class SimEcu:
         self.gap = self.position == 0
 
     @classmethod
-    def from_testbed(cls, testbed, **kwargs) -> SimEcu:
+    def from_testbed(cls, testbed: SimTestBed, **kwargs: Any) -> SimEcu:
         """Run ``testbed`` (a SimTestBed in test-point mode) and take its crank's teeth."""
         wheel = kwargs.get("wheel") or ToothWheelConfig()
         t, pos = tooth_times_from_truth(testbed.blocks(), wheel)
@@ -166,7 +173,7 @@ class SimEcu:
         return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=self.layout.extended,
                            data=data, is_fd=fd, bitrate_switch=fd, channel=None)
 
-    def send(self, bus, frames=None) -> int:
+    def send(self, bus: can.BusABC, frames: Sequence[can.Message] | None = None) -> int:
         """Send ``frames`` (default :meth:`frames`) on a python-can bus; returns the count.
 
         The frames go out back to back (faster than real time); on a ``virtual`` bus
@@ -178,8 +185,8 @@ class SimEcu:
         return len(frames)
 
 
-def inject_faults(frames, *, tooth_id: int, n_drop=0, n_duplicate=0, n_swap=0, seed=0,
-                  spacing=12):
+def inject_faults(frames: Sequence[can.Message], *, tooth_id: int, n_drop: int = 0, n_duplicate: int = 0,
+                  n_swap: int = 0, seed: int = 0, spacing: int = 12) -> tuple[list[can.Message], dict]:
     """Drop, duplicate and swap tooth frames on purpose.
 
     Faults hit distinct tooth frames at least ``spacing`` frames apart (so each one is

@@ -22,11 +22,16 @@ it up from the geometry.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from crankpress.engine import EngineGeometry
+
+if TYPE_CHECKING:
+    from .config import MotoredConfig
 
 __all__ = ["motored_closed_pressure_bar", "gamma_air"]
 
@@ -35,7 +40,7 @@ GAMMA_300K = 1.40
 GAMMA_SLOPE_PER_K = 7.5e-5
 
 
-def gamma_air(temperature_k):
+def gamma_air(temperature_k: ArrayLike) -> np.ndarray:
     """Ratio of specific heats of air, linear in temperature (clamped to [1.30, 1.40])."""
     return np.clip(GAMMA_300K - GAMMA_SLOPE_PER_K * (np.asarray(temperature_k) - 300.0), 1.30, 1.40)
 
@@ -86,7 +91,7 @@ def _closed_phase(t0_k, m0_kg, h_rad, v_half, dv_half, par, out_p_pa):
     return t, m
 
 
-def kernel_parameters(geom: EngineGeometry, mot, gas_constant_j_per_kg_k: float, speed_rpm: float,
+def kernel_parameters(geom: EngineGeometry, mot: MotoredConfig, gas_constant_j_per_kg_k: float, speed_rpm: float,
                       crankcase_pressure_bar: float) -> np.ndarray:
     """Parameter vector of :func:`_derivs` (SI units)."""
     omega = speed_rpm * math.pi / 30.0
@@ -97,7 +102,8 @@ def kernel_parameters(geom: EngineGeometry, mot, gas_constant_j_per_kg_k: float,
                      crankcase_pressure_bar * 1e5, GAMMA_300K, GAMMA_SLOPE_PER_K])
 
 
-def motored_closed_pressure_bar(geom: EngineGeometry, mot, gas_constant_j_per_kg_k: float, theta_deg,
+def motored_closed_pressure_bar(geom: EngineGeometry, mot: MotoredConfig, gas_constant_j_per_kg_k: float,
+                                theta_deg: np.ndarray,
                                 speed_rpm: float, p_ivc_bar: float, crankcase_pressure_bar: float) -> np.ndarray:
     """Motored cylinder pressure over the closed phase, bar.
 

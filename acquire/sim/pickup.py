@@ -28,9 +28,11 @@ with the signal are the truth an importer must recover.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from crankpress.recording.blocks import TruthKinematics
 
@@ -122,7 +124,8 @@ def _angle_at(theta, t, om_deg_s, ts):
     return theta[i] + s * h, h / df
 
 
-def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *, theta0_deg: float = 0.0):
+def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *,
+                    theta0_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-form kinematics of a linear speed ramp on a 1 deg grid.
 
     Returns ``(theta_deg, t_s, omega_rad_s)``: ``omega(t) = w0 + a t``, the angle its integral.
@@ -136,7 +139,8 @@ def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *, theta0_deg: 
     return theta, t, np.radians(w0 + a * t)
 
 
-def pickup_from_truth(truth_blocks, cfg: PickupConfig, sample_rate_hz: float) -> PickupSignal:
+def pickup_from_truth(truth_blocks: Iterable[TruthKinematics], cfg: PickupConfig,
+                      sample_rate_hz: float) -> PickupSignal:
     """:func:`pickup_signal` on the truth kinematics blocks of a test bed run."""
     blocks = [b for b in truth_blocks if isinstance(b, TruthKinematics)]
     if not blocks:
@@ -161,7 +165,8 @@ def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray, rev0:
     return shift, height
 
 
-def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz: float) -> PickupSignal:
+def pickup_signal(theta_deg: np.ndarray, t_s: np.ndarray, omega_rad_s: np.ndarray, cfg: PickupConfig,
+                  sample_rate_hz: float) -> PickupSignal:
     """The sampled pickup voltage over the span of the kinematics.
 
     Parameters
@@ -229,7 +234,7 @@ def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz
                         gap_ratio=gap_ratio)
 
 
-def adc_codes(volts, range_v: float = 10.0) -> tuple[np.ndarray, float]:
+def adc_codes(volts: ArrayLike, range_v: float = 10.0) -> tuple[np.ndarray, float]:
     """int16 codes of a +-``range_v`` 16-bit ADC and its volts per code (clipped at full scale)."""
     step = range_v / 32768.0
     return np.clip(np.round(np.asarray(volts) / step), -32768, 32767).astype(np.int16), step

@@ -6,7 +6,13 @@ All functions are vectorised numpy; randomness comes in through explicit arrays 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .config import ManifoldSensorConfig
 
 __all__ = [
     "encoder_error_pattern_deg",
@@ -21,7 +27,7 @@ __all__ = [
 
 def encoder_error_pattern_deg(ppr: int, rms_deg: float, seed: int,
                               harmonic_fraction: float = 0.6, n_harmonics: int = 4,
-                              index_on_mark: bool = False):
+                              index_on_mark: bool = False) -> np.ndarray:
     """Fixed angular error of each fine-track mark, deg (zero mean, given RMS).
 
     Low harmonics of the revolution (eccentricity, disc wobble) plus a mark-to-mark
@@ -66,7 +72,7 @@ def mark_angles_deg(error_deg: np.ndarray) -> np.ndarray:
     return np.arange(ppr) * (360.0 / ppr) + error_deg
 
 
-def latch_ticks(t_s, start_ticks: int, timebase_hz: float, bits: int = 32) -> np.ndarray:
+def latch_ticks(t_s: ArrayLike, start_ticks: int, timebase_hz: float, bits: int = 32) -> np.ndarray:
     """Free-running counter value latched at edge times ``t_s`` (s after the trigger).
 
     ``(start_ticks + floor(t * timebase)) mod 2**bits``, as uint32 (bits <= 32).
@@ -75,7 +81,7 @@ def latch_ticks(t_s, start_ticks: int, timebase_hz: float, bits: int = 32) -> np
     return ((ticks + int(start_ticks)) % (1 << bits)).astype(np.uint32)
 
 
-def unwrap_ticks(ticks, bits: int = 32, initial: int = 0) -> np.ndarray:
+def unwrap_ticks(ticks: ArrayLike, bits: int = 32, initial: int = 0) -> np.ndarray:
     """Unwrap latched counter values to int64 ticks since the first value.
 
     Each step is ``(b - a) mod 2**bits`` (valid while consecutive edges are less than
@@ -101,8 +107,8 @@ def unwrap_ticks(ticks, bits: int = 32, initial: int = 0) -> np.ndarray:
     return out
 
 
-def piezo_volts(p_bar, p_reset_bar, t_s, bar_per_volt, gain_rel, drift_bar_per_s,
-                noise_bar, clip_v, noise_std) -> np.ndarray:
+def piezo_volts(p_bar: np.ndarray, p_reset_bar: float, t_s: np.ndarray, bar_per_volt: float, gain_rel: float,
+                drift_bar_per_s: float, noise_bar: float, clip_v: float, noise_std: np.ndarray) -> np.ndarray:
     """Charge-amplifier output of one piezo transducer, V.
 
     Relative signal reset at the trigger (0 V at the pressure present then), true
@@ -124,7 +130,8 @@ def piezo_volts(p_bar, p_reset_bar, t_s, bar_per_volt, gain_rel, drift_bar_per_s
     return np.clip(volts, -clip_v, clip_v)
 
 
-def manifold_volts(p_man_bar, theta_deg, t_s, cfg, noise_std, phase_rad=0.0):
+def manifold_volts(p_man_bar: ArrayLike, theta_deg: np.ndarray, t_s: np.ndarray, cfg: ManifoldSensorConfig,
+                   noise_std: np.ndarray, phase_rad: float = 0.0) -> np.ndarray:
     """Absolute manifold sensor output, V: mean pressure, firing pulsation, noise.
 
     The pulsation has three periods per 720 deg cycle (firing frequency of the
@@ -135,7 +142,7 @@ def manifold_volts(p_man_bar, theta_deg, t_s, cfg, noise_std, phase_rad=0.0):
     return (p - cfg.offset_bar) / cfg.bar_per_volt
 
 
-def adc_codes(volts, bits: int = 14, range_v: float = 10.0) -> np.ndarray:
+def adc_codes(volts: ArrayLike, bits: int = 14, range_v: float = 10.0) -> np.ndarray:
     """Bipolar ADC: ``round(V / (2 range) * 2**bits)`` clipped to the code range, int16."""
     full = 1 << bits
     codes = np.rint(np.asarray(volts) * (full / (2.0 * range_v)))

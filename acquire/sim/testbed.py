@@ -20,6 +20,7 @@ import math
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,8 +93,9 @@ class SimTestBed(Source):
     metadata_sections = ("engine", "sensors", "test_point", "simulator", "seed", "trigger_angle_deg")
 
     @classmethod
-    def from_options(cls, *, rpm=1000.0, load=10.0, cycles=400, seed=0, coast_down=False, motored=False,
-                     config=None, sample_rate=None) -> SimTestBed:
+    def from_options(cls, *, rpm: float = 1000.0, load: float = 10.0, cycles: int = 400, seed: int = 0,
+                     coast_down: bool = False, motored: bool = False, config: str | Path | None = None,
+                     sample_rate: float | None = None) -> SimTestBed:
         """The test bed from its :attr:`options`: ``config`` a TOML file (``crankpress sim-config``)."""
         cfg = SimConfig() if config is None else _read_config(Path(config))
         if sample_rate:
@@ -102,7 +104,8 @@ class SimTestBed(Source):
         return cls(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed, mode=mode)
 
     @classmethod
-    def recording_stem(cls, *, rpm=1000.0, load=10.0, seed=0, coast_down=False, motored=False, **options) -> str:
+    def recording_stem(cls, *, rpm: float = 1000.0, load: float = 10.0, seed: int = 0, coast_down: bool = False,
+                       motored: bool = False, **options: Any) -> str:
         if coast_down:
             return f"coastdown_seed{seed}"
         if motored:
@@ -111,7 +114,7 @@ class SimTestBed(Source):
 
     def __init__(self, config: SimConfig | None = None, *, speed_rpm: float = 1000.0,
                  load_nm: float = 10.0, cycles: int = 400, seed: int = 0,
-                 mode: str = "test_point", block_s: float = 0.1, keep_edge_times: bool = False):
+                 mode: str = "test_point", block_s: float = 0.1, keep_edge_times: bool = False) -> None:
         if mode not in ("test_point", "motored", "coast_down"):
             raise SourceError(f"mode must be 'test_point', 'motored' or 'coast_down', not {mode!r}")
         if cycles < 1 or speed_rpm <= 0 or block_s <= 0:

@@ -277,7 +277,7 @@ class CycleMetrics(_CombustionFigures):
 
 
 #: All block types, for registries and round-trip tests.
-BLOCK_TYPES = (
+BLOCK_TYPES: tuple[type, ...] = (
     CounterBlock,
     AnalogBlock,
     Setpoint,
@@ -388,3 +388,9 @@ class CanFrameBlock:
 
 
 BLOCK_TYPES = BLOCK_TYPES + (ToothBlock, CanFrameBlock)
+
+#: Any block of :data:`BLOCK_TYPES`, for annotations.
+Block = (
+    CounterBlock | AnalogBlock | Setpoint | TruthKinematics | TruthPressure | TruthCycle | TruthEncoder | Marker
+    | Kinematics | CylinderPressure | MergedPressure | CycleMetrics | ToothBlock | CanFrameBlock
+)

@@ -38,7 +38,9 @@ from __future__ import annotations
 import struct
 import zlib
 from collections import defaultdict
+from collections.abc import Iterable
 from io import BufferedWriter, RawIOBase
+from typing import IO, Any
 
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -130,7 +132,7 @@ class LevelledWriter:
 
     def __init__(
         self,
-        output,
+        output: str | IO[bytes],
         *,
         zstd_level: int = 1,
         chunk_size: int = 1024 * 1024,
@@ -143,7 +145,7 @@ class LevelledWriter:
         use_summary_offsets: bool = True,
         enable_crcs: bool = True,
         enable_data_crcs: bool = False,
-    ):
+    ) -> None:
         if compression != CompressionType.ZSTD:
             raise ValueError("LevelledWriter only writes zstd chunks")
         self._should_close = False
@@ -306,7 +308,7 @@ class LevelledWriter:
         summary = RecordBuilder()
         offsets: list[SummaryOffset] = []
 
-        def group(opcode: Opcode, records) -> None:
+        def group(opcode: Opcode, records: Iterable[Any]) -> None:
             start = summary.count
             for record in records:
                 record.write(summary)

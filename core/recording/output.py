@@ -41,6 +41,7 @@ import contextlib
 import errno
 import os
 import secrets
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 __all__ = ["OutputExistsError", "OutputIsInputError", "AtomicOutput", "atomic_output", "atomic_outputs",
@@ -55,7 +56,7 @@ class OutputIsInputError(ValueError):
     """The output is the same file as one of the command's inputs."""
 
 
-def incomplete_path(path) -> Path:
+def incomplete_path(path: str | Path) -> Path:
     """``run.mcap`` -> ``run.incomplete.mcap``: where an interrupted live recording is kept."""
     path = Path(path)
     return path.with_name(f"{path.stem}.incomplete{path.suffix}")
@@ -68,7 +69,8 @@ def _same_file(a: Path, b: Path) -> bool:
         return a.resolve() == b.resolve()
 
 
-def check_output(path, *, inputs=(), overwrite: bool = False, what: str = "an output") -> Path:
+def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
+                 what: str = "an output") -> Path:
     """Refuse ``path`` if it is one of ``inputs``, or exists without ``overwrite``; returns it as a Path.
 
     Raises
@@ -113,8 +115,8 @@ class AtomicOutput:
     Use :meth:`begin` (returns the temporary path), then :meth:`commit` or :meth:`abort`.
     """
 
-    def __init__(self, path, *, inputs=(), overwrite: bool = False, keep_partial_as=None,
-                 what: str = "an output"):
+    def __init__(self, path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
+                 keep_partial_as: str | Path | None = None, what: str = "an output") -> None:
         self.path = check_output(path, inputs=inputs, overwrite=overwrite, what=what)
         self.overwrite = overwrite
         self.keep_partial_as = Path(keep_partial_as) if keep_partial_as is not None else None
@@ -217,7 +219,8 @@ def _fsync_dir(folder: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path, *, inputs=(), overwrite: bool = False, keep_partial_as=None, what: str = "an output"):
+def atomic_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
+                  keep_partial_as: str | Path | None = None, what: str = "an output") -> Iterator[Path]:
     """Write ``path`` atomically: yields the temporary path to write to (module doc).
 
     The file appears under ``path`` only if the ``with`` body completes; an exception or
@@ -234,7 +237,8 @@ def atomic_output(path, *, inputs=(), overwrite: bool = False, keep_partial_as=N
 
 
 @contextlib.contextmanager
-def atomic_outputs(paths, *, inputs=(), overwrite: bool = False, what: str = "an output"):
+def atomic_outputs(paths: Sequence[str | Path], *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
+                   what: str = "an output") -> Iterator[list[Path]]:
     """Several files that appear together (a model bundle): yields their temporary paths.
 
     Each is checked against ``inputs`` and every other before any is written. They are

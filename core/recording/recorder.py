@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import mcap
@@ -19,6 +20,7 @@ import mcap
 from .. import FORMAT_VERSION, __version__
 from ..conventions import ns_from_s
 from . import codec
+from .blocks import Block
 from .mcap_writer import LevelledWriter
 from .output import AtomicOutput, OutputExistsError
 from .schema import file_descriptor_set_bytes, full_name
@@ -82,17 +84,17 @@ class Recorder:
 
     def __init__(
         self,
-        path,
+        path: str | Path,
         metadata: dict | None = None,
         attachments: list | None = None,
         *,
         chunk_s: float = 1.0,
         max_chunk_bytes: int = 64 * 1024 * 1024,
         overwrite: bool = False,
-        inputs=(),
-        keep_partial_as=None,
+        inputs: Iterable[str | Path] = (),
+        keep_partial_as: str | Path | None = None,
         zstd_level: int = 1,
-    ):
+    ) -> None:
         self._output = AtomicOutput(path, inputs=inputs, overwrite=overwrite, keep_partial_as=keep_partial_as,
                                     what="a recording")
         self.path = self._output.path
@@ -145,7 +147,7 @@ class Recorder:
             self.add_attachment(name, media_type, data)
         self._stream.flush()
 
-    def add_attachment(self, name: str, media_type: str, data: bytes, time_s: float = 0.0):
+    def add_attachment(self, name: str, media_type: str, data: bytes, time_s: float = 0.0) -> None:
         """Store a table (bytes) whole in the recording."""
         t = ns_from_s(time_s)
         self._writer.add_attachment(
@@ -172,7 +174,7 @@ class Recorder:
         self._sequence[channel_id] = 0
         return channel_id
 
-    def write(self, block, topic: str | None = None) -> None:
+    def write(self, block: Block, topic: str | None = None) -> None:
         """Append one block; its topic follows from its type unless given (log time from the block)."""
         topic = topic or codec.topic_for(block)
         channel_id = self._channel(topic, codec.message_name(block))
@@ -200,7 +202,7 @@ class Recorder:
         self._chunk_t0 = None
         self._chunk_bytes = 0
 
-    def add_final_metadata(self, section: str, value) -> None:
+    def add_final_metadata(self, section: str, value: object) -> None:
         """A metadata section known only at the end (e.g. ``interrupted``), written when the
         file is finished, after the data and before the summary (the reader finds it
         through the summary's index)."""

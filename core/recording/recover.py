@@ -47,7 +47,7 @@ def _is_crankpress(res: ScanResult) -> bool:
     return any(s.name.startswith(PACKAGE + ".") for s in schemas.values())
 
 
-def recover(src, dst, *, overwrite: bool = False) -> RecoveryReport:
+def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> RecoveryReport:
     """Copy every intact record of ``src`` into a new, finished recording ``dst``.
 
     The messages keep their channels, log times and sequence numbers; chunks are
