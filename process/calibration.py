@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -19,9 +20,10 @@ import numpy as np
 import scipy.interpolate
 
 from .. import __version__
+from ..recording.blocks import CounterBlock
 from ..recording.output import atomic_output
 from .edges import CounterOrigin, counter_origin_from_metadata, edges_init, edges_step
-from .revolutions import RevolutionState, revolutions_step
+from .revolutions import Revolutions, RevolutionState, revolutions_step
 
 CALIBRATION_KIND = "crankpress.encoder_calibration"
 CALIBRATION_VERSION = 1
@@ -62,7 +64,7 @@ def check_consistent(cal: EncoderCalibration) -> None:
             "coast-down again")
 
 
-def table_to_json(table, kind: str, version: int, array_field: str) -> str:
+def table_to_json(table: LearnedTable, kind: str, version: int, array_field: str) -> str:
     """A calibration dataclass as tagged JSON (``kind``, ``version``, its fields)."""
     d = asdict(table)
     common = [f.name for f in fields(LearnedTable)]
@@ -71,7 +73,7 @@ def table_to_json(table, kind: str, version: int, array_field: str) -> str:
     return json.dumps({"kind": kind, "version": version, **d}, indent=1)
 
 
-def save_new(path, text: str, what: str, inputs=()) -> None:
+def save_new(path: str | Path, text: str, what: str, inputs: Iterable[str | Path] = ()) -> None:
     """Write a calibration file atomically; never over an existing one nor over one of ``inputs``."""
     with atomic_output(path, inputs=inputs, what=f"a {what}") as tmp:
         tmp.write_text(text)
@@ -97,7 +99,7 @@ def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> 
     return d
 
 
-def read_text(path) -> str:
+def read_text(path: str | Path) -> str:
     """A calibration file's text, or a CalibrationError naming the file."""
     try:
         return Path(path).read_text()
@@ -123,7 +125,7 @@ class LearnedTable:
     extra: dict = field(default_factory=dict)
 
 
-def mark_error_deg(spline, ideal_deg, t_meas_s):
+def mark_error_deg(spline: Callable[..., np.ndarray], ideal_deg: np.ndarray, t_meas_s: np.ndarray) -> np.ndarray:
     """Angle error of marks measured at ``t_meas_s`` (s) whose ideal angles are ``ideal_deg``.
 
     The smooth motion ``spline`` (angle deg -> time s) predicts when each ideal angle is
@@ -134,7 +136,7 @@ def mark_error_deg(spline, ideal_deg, t_meas_s):
     return (t_meas_s - t_pred) * deg_per_s
 
 
-def mean_of_estimates(estimates) -> tuple[np.ndarray, dict]:
+def mean_of_estimates(estimates: Sequence[np.ndarray]) -> tuple[np.ndarray, dict]:
     """Cyclic mean of per-revolution error estimates (deg) and its :class:`LearnedTable` statistics.
 
     Returns the mean per mark (not yet made zero-mean: each table centres it itself) and
@@ -171,12 +173,12 @@ class EncoderCalibration(LearnedTable):
     def to_json(self) -> str:
         return table_to_json(self, CALIBRATION_KIND, CALIBRATION_VERSION, "mark_deg")
 
-    def save(self, path, *, inputs=()) -> None:
+    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = ()) -> None:
         """Write the table as JSON (never a pickle); refuses to overwrite, or to write over ``inputs``."""
         save_new(path, self.to_json(), "calibration", inputs)
 
     @classmethod
-    def load(cls, path, *, ppr: int | None = None) -> EncoderCalibration:
+    def load(cls, path: str | Path, *, ppr: int | None = None) -> EncoderCalibration:
         """Read a table written by :meth:`save`, checked before use (CalibrationError naming the
         file and the fault): ``ppr`` marks when given (the recording's encoder), finite,
         increasing, each within :data:`MAX_MARK_ERROR_PITCH` of a pitch of its nominal angle."""
@@ -220,11 +222,12 @@ def encoder_ppr(metadata: dict) -> int | None:
     return int(ppr) if isinstance(ppr, (int, float)) and not isinstance(ppr, bool) else None
 
 
-def collect_revolutions(blocks, ppr: int = 360, origin: CounterOrigin | None = None):
+def collect_revolutions(blocks: Iterable[CounterBlock], ppr: int = 360,
+                        origin: CounterOrigin | None = None) -> tuple[np.ndarray, list[Revolutions], float]:
     """Run edge unwrapping and revolution indexing over counter blocks (placed by ``origin``).
 
-    Returns ``(rev_ticks, revolutions_list)``: every 1-ppr edge (int64 ticks) and the
-    :class:`~crankpress.process.revolutions.Revolutions` outputs in order.
+    Returns ``(rev_ticks, revolutions_list, timebase_hz)``: every 1-ppr edge (int64 ticks), the
+    :class:`~crankpress.process.revolutions.Revolutions` outputs in order and the counters' timebase, Hz.
     """
     e_state, r_state = edges_init(origin), RevolutionState(ppr=ppr)
     rev_ticks, outs = [], []
@@ -242,7 +245,7 @@ def collect_revolutions(blocks, ppr: int = 360, origin: CounterOrigin | None = N
     return np.concatenate(rev_ticks) if rev_ticks else np.zeros(0, np.int64), outs, timebase
 
 
-def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float = 0.5,
+def calibrate_from_blocks(blocks: Iterable[CounterBlock], *, ppr: int = 360, min_speed_fraction: float = 0.5,
                           skip_first: int = 1, source: str = "", origin: CounterOrigin | None = None,
                           check: bool = True) -> EncoderCalibration:
     """Calibration table from the counter blocks of a coast-down.
@@ -289,7 +292,7 @@ def calibrate_from_blocks(blocks, *, ppr: int = 360, min_speed_fraction: float =
     return cal
 
 
-def calibrate_recording(path) -> EncoderCalibration:
+def calibrate_recording(path: str | Path) -> EncoderCalibration:
     """Calibration table from a coast-down recording file."""
     from ..recording.reader import open_recording
 
@@ -307,7 +310,8 @@ def calibrate_recording(path) -> EncoderCalibration:
 MAX_PLAUSIBLE_ACCELERATION_RATIO = 1.2
 
 
-def acceleration_ratio(cal: EncoderCalibration, blocks, *, max_revolutions: int = 40) -> tuple[float, int]:
+def acceleration_ratio(cal: EncoderCalibration, blocks: Iterable[CounterBlock], *,
+                       max_revolutions: int = 40) -> tuple[float, int]:
     """How much ``cal`` changes the mark-to-mark crank acceleration of a recording.
 
     Over the first valid revolutions of ``blocks`` (counter blocks), the speed of each mark
@@ -340,7 +344,7 @@ def acceleration_ratio(cal: EncoderCalibration, blocks, *, max_revolutions: int 
     return rms[1] / rms[0] if rms[0] > 0 else math.nan, len(ticks[:max_revolutions])
 
 
-def check_against_recording(cal: EncoderCalibration, blocks, origin: str) -> float:
+def check_against_recording(cal: EncoderCalibration, blocks: Iterable[CounterBlock], origin: str) -> float:
     """Refuse a table that makes a recording's crank acceleration much rougher than nominal
     spacing (:data:`MAX_PLAUSIBLE_ACCELERATION_RATIO`); returns the ratio (nan: not checked)."""
     ratio, n = acceleration_ratio(cal, blocks)

@@ -11,12 +11,13 @@ only refers to them: the pressure stage copies their codes once, into its own bu
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, fields, replace
 from operator import attrgetter
 
 import numpy as np
 
-from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock
+from ..recording.blocks import AnalogBlock, AnalogChannel, Block, CounterBlock
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,7 @@ def _same_channels(a, b) -> bool:
 _fields_of = attrgetter(*(f.name for f in fields(AnalogChannel)))
 
 
-def coalesce(blocks, span_s: float = 5.0):
+def coalesce(blocks: Iterable[Block], span_s: float = 5.0) -> Iterator[Block | AnalogRun]:
     """Yield the raw blocks of ``blocks`` merged into runs of about ``span_s`` seconds.
 
     Counter blocks of one train are concatenated, analogue blocks that continue each
@@ -102,7 +103,7 @@ def coalesce(blocks, span_s: float = 5.0):
     order: list = []
     t0 = None
 
-    def flush():
+    def flush() -> Iterator[Block | AnalogRun]:
         for key in order:
             run = runs[key]
             yield _merge_counters(run) if key is not None else _merge_analog(run)

@@ -14,7 +14,10 @@ release equals the released heat (this is how the simulator builds its closed ph
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..conventions import PA_PER_BAR
 from ..engine import EngineGeometry
@@ -22,7 +25,7 @@ from ..engine import EngineGeometry
 __all__ = ["apparent_heat_release_j", "mfb_angles_deg"]
 
 
-def apparent_heat_release_j(theta_local_deg, p_bar, geometry: EngineGeometry,
+def apparent_heat_release_j(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry,
                             polytropic_n: float = 1.30) -> np.ndarray:
     """Cumulative apparent heat release from the first angle, J.
 
@@ -51,7 +54,8 @@ def apparent_heat_release_j(theta_local_deg, p_bar, geometry: EngineGeometry,
     return np.concatenate(([0.0], np.cumsum(dq)))
 
 
-def mfb_angles_deg(theta_local_deg, q_j, fractions=(0.1, 0.5, 0.9)) -> np.ndarray:
+def mfb_angles_deg(theta_local_deg: ArrayLike, q_j: ArrayLike,
+                   fractions: Sequence[float] = (0.1, 0.5, 0.9)) -> np.ndarray:
     """Angles (deg) where ``q / q[-1]`` first reaches each fraction (NaN if never)."""
     th = np.asarray(theta_local_deg, dtype=np.float64)
     x = np.asarray(q_j, dtype=np.float64)

@@ -7,6 +7,7 @@ pegged pressure over the same angles (for the synthesised acceleration).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numba
@@ -66,7 +67,7 @@ def _merge_owner_rows(theta, base, tdc, p_cyl, owner, p_out):
         _merge_owner(theta[w], base[w], tdc, p_cyl[w], owner[w], p_out[w])
 
 
-def engine_cycles(state: CyclesState, knots: dict, ks: list):
+def engine_cycles(state: CyclesState, knots: dict, ks: list) -> Sequence[EngineCycle | str | None]:
     """Merged traces of engine cycles ``ks`` (consecutive): :class:`EngineCycle` or reason strings."""
     cfg, n, grid = state.config, state.n_cylinders, state.grid
     s = grid.step_deg
@@ -74,7 +75,7 @@ def engine_cycles(state: CyclesState, knots: dict, ks: list):
     al = a.tolist()
     rows = int(round((al[0] + CYCLE_DEG - s) / s)) - int(round(al[0] / s)) + 1
     p_cyl = np.empty((len(ks), rows, n))
-    reasons = [None] * len(ks)
+    reasons: list[str | None] = [None] * len(ks)
     shift = int(round(state.phase_deg / s))
     for c in range(n):
         lo0, hi0 = knot_span(state, c, al[0], al[0] + CYCLE_DEG - s)
@@ -100,7 +101,7 @@ def engine_cycles(state: CyclesState, knots: dict, ks: list):
     p = np.empty(theta.shape)
     _merge_owner_rows(theta, base, tdc, sel, owner, p)
     owner = np.asarray(state.cylinders, np.int64)[owner]
-    res = list(reasons)
+    res: list[EngineCycle | str | None] = list(reasons)
     for i, w in enumerate(good):
         r0 = ia[w] - grid.store_first
         res[w] = EngineCycle(ks[w], theta[i], grid.store_t[r0:r0 + rows], p[i], owner[i], sel[i])

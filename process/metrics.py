@@ -18,13 +18,19 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, make_dataclass
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..engine import EngineGeometry
 from ..recording.blocks import CycleMetrics
+
+if TYPE_CHECKING:
+    from .cycle_store import CylinderCycle
 
 __all__ = ["MetricsConfig", "CycleFigures", "FIGURES", "cycle_metrics", "cycle_metrics_array", "grid_metrics",
            "pmax_refined", "imep_bar", "point_statistics"]
@@ -58,7 +64,8 @@ CycleFigures = make_dataclass(
 CycleFigures.__module__ = __name__
 
 
-def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=8.0, degree=4):
+def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
+                 half_width_deg: float = 8.0, degree: int = 4) -> tuple[float, float]:
     """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
 
     Parameters
@@ -85,7 +92,8 @@ def pmax_refined(theta_deg, p_bar, search_deg=(-90.0, 120.0), half_width_deg=8.0
     return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
 
 
-def imep_bar(theta_local_deg, p_bar, geometry: EngineGeometry, lo_deg=-360.0, hi_deg=360.0):
+def imep_bar(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry, lo_deg: float = -360.0,
+             hi_deg: float = 360.0) -> float:
     """Indicated mean effective pressure between two local angles, bar (trapezoidal)."""
     th = np.asarray(theta_local_deg, dtype=np.float64)
     i0 = int(np.searchsorted(th, lo_deg - 1e-9))
@@ -368,7 +376,8 @@ def _grid_of(th: np.ndarray) -> tuple:
     return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
 
 
-def cycle_metrics(cc, geometry: EngineGeometry, config: MetricsConfig | None = None) -> CycleFigures:
+def cycle_metrics(cc: CylinderCycle, geometry: EngineGeometry,
+                  config: MetricsConfig | None = None) -> CycleFigures:  # type: ignore[valid-type]  # a make_dataclass
     """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
 
     The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
@@ -402,8 +411,8 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
                               out[n_rows - 1])
 
 
-def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | None = None,
-                        runs=None) -> np.ndarray:
+def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, config: MetricsConfig | None = None,
+                        runs: Sequence[tuple[int, int]] | None = None) -> np.ndarray:
     """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
     order of :class:`CycleFigures` after ``cylinder``; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
@@ -426,7 +435,7 @@ def cycle_metrics_array(ccs, geometry: EngineGeometry, config: MetricsConfig | N
     return out
 
 
-def grid_metrics(theta0_deg: float, step_deg: float, p_rows, geometry: EngineGeometry,
+def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometry: EngineGeometry,
                  config: MetricsConfig | None = None) -> np.ndarray:
     """The nine figures of :data:`FIGURES` for every row of ``p_rows`` (n_rows, n), (n_rows, 9).
 
@@ -454,7 +463,7 @@ def grid_metrics(theta0_deg: float, step_deg: float, p_rows, geometry: EngineGeo
 _PREPARED: dict = {}
 
 
-def point_statistics(metrics) -> dict:
+def point_statistics(metrics: Sequence[Any]) -> dict:
     """Test-point statistics of a list of :class:`CycleFigures`.
 
     Returns
@@ -469,7 +478,7 @@ def point_statistics(metrics) -> dict:
     rows = [asdict(m) for m in metrics]
     names = [k for k in rows[0] if k not in ("cycle", "cylinder")]
 
-    def stats(sel):
+    def stats(sel: list[dict]) -> dict:
         d = {"n_cycles": len(sel)}
         for f in names:
             v = np.array([r[f] for r in sel], dtype=np.float64)

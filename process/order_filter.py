@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.signal
@@ -57,7 +58,7 @@ def lookahead_for(sos: np.ndarray, tol: float = 1e-9) -> int:
         n *= 2
 
 
-def order_filter_offline(x: np.ndarray, samples_per_rev: int, **kwargs) -> np.ndarray:
+def order_filter_offline(x: np.ndarray, samples_per_rev: int, **kwargs: Any) -> np.ndarray:
     """Whole-record zero-phase order filter (``scipy.signal.sosfiltfilt``)."""
     return scipy.signal.sosfiltfilt(order_filter_sos(samples_per_rev, **kwargs), x)
 
@@ -109,7 +110,9 @@ def zero_phase_step(state: ZeroPhaseState, x: np.ndarray) -> tuple[ZeroPhaseStat
     return _finish_backward(state, zi, forward)
 
 
-def zero_phase_step_pair(state_a: ZeroPhaseState, state_b: ZeroPhaseState, xa: np.ndarray, xb: np.ndarray):
+def zero_phase_step_pair(
+    state_a: ZeroPhaseState, state_b: ZeroPhaseState, xa: np.ndarray, xb: np.ndarray,
+) -> tuple[tuple[ZeroPhaseState, np.ndarray], tuple[ZeroPhaseState, np.ndarray]]:
     """:func:`zero_phase_step` of two signals fed in step (the same filter, the same number
     of samples so far and now), their forward passes in one kernel: the same outputs.
 

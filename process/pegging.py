@@ -20,6 +20,7 @@ engine cylinder ``state.cylinders[c]`` (1-based).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numba
@@ -300,7 +301,8 @@ def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
                          f"{where} of cylinder {cyl} at {bk + state.phase_deg:.1f} deg is not covered")
 
 
-def knot_range(state: CyclesState, knots: dict, c: int, k_lo: int, k_hi: int):
+def knot_range(state: CyclesState, knots: dict, c: int, k_lo: int,
+               k_hi: int) -> tuple[np.ndarray, np.ndarray, list]:
     """Knots ``k_lo .. k_hi`` of column ``c``: angles ``xp`` (convention frame), offsets
     ``fp`` (NaN where not covered) and the values or reason strings."""
     missing = [k for k in range(k_lo, k_hi + 1) if (c, k) not in knots]
@@ -318,8 +320,9 @@ def knot_span(state: CyclesState, c: int, a_deg: float, b_deg: float) -> tuple:
     return (math.floor((a_deg - x0) / CYCLE_DEG), math.floor((b_deg - x0) / CYCLE_DEG) + 1)
 
 
-def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: list, n_rows: int, xp, fp, kidx, nkn: int,
-               out=None):
+def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: np.ndarray, n_rows: int, xp: np.ndarray,
+              fp: np.ndarray, kidx: np.ndarray, nkn: int,
+              out: np.ndarray | None = None) -> tuple[np.ndarray, list[int], list[int]]:
     """Pegged windows of cylinder ``c`` on ``buf``: window ``w`` covers the convention
     angles ``a_deg[w]`` and ``n_rows - 1`` steps on, with knots ``xp/fp[kidx[w]:][:nkn]``.
 
@@ -339,7 +342,7 @@ def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: list, n_rows: 
 
 
 def window_reason(cylinder: int, a_deg: float, b_deg: float, bad: int, ia: int, shift: int, step: float,
-                   knot_vals=()):
+                  knot_vals: Sequence[object] = ()) -> str | None:
     """Why a pegged window is unusable (``None`` if it is fine), in the order: outside,
     hole, knot not covered."""
     if bad == -2:

@@ -34,7 +34,7 @@ def _window_mean(buf: GridBuffer, col: int, a_deg: float, b_deg: float):
     return None if m != m else float(m)
 
 
-def detect_phase(state: CyclesState):
+def detect_phase(state: CyclesState) -> tuple[float | None, None]:
     """(phase_deg, None) when decided, (None, None) while waiting; raises if ambiguous."""
     cfg, buf = state.config, state.fine
     tdc = state.tdc_deg  # of the indicated cylinders

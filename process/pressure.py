@@ -621,7 +621,8 @@ def fine_store_view(state: PressureState) -> FineStore | None:
                      state.fine_first, state.next_fine)
 
 
-def pressure_step(state: PressureState, item) -> tuple[PressureState, PressureOut]:
+def pressure_step(state: PressureState,
+                  item: AnalogBlock | AnalogRun | Revolutions) -> tuple[PressureState, PressureOut]:
     """Add an analogue block or revolutions; return the grid stretches now complete.
 
     Parameters

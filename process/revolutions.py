@@ -13,6 +13,7 @@ the :class:`~crankpress.process.edges.EdgeTimes` of both trains in any interleav
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numba
@@ -54,7 +55,8 @@ class Revolutions:
         """Why revolution ``index`` was flagged ('' if it was not)."""
         return dict(self.reasons).get(index, "")
 
-    def runs(self, mark_deg: np.ndarray, timebase_hz: float):
+    def runs(self, mark_deg: np.ndarray,
+             timebase_hz: float) -> Iterator[tuple[int, int, np.ndarray | None, np.ndarray | None]]:
         """The runs of consecutive valid revolutions, and each flagged one alone, in order.
 
         Yields ``(first, last, theta_deg, t_s)``: the indices of the run's first and last

@@ -9,6 +9,8 @@ the results are bit-identical to the scalar code, which the tests check.
 
 from __future__ import annotations
 
+from typing import Any
+
 from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
@@ -49,7 +51,8 @@ def _load_row(builder, data, index, dtype):
 
 
 @intrinsic
-def cubic_row4(typingctx, codes, k, w0, w1, w2, w3, scale, offset):
+def cubic_row4(typingctx: Any, codes: Any, k: Any, w0: Any, w1: Any, w2: Any, w3: Any, scale: Any,
+               offset: Any) -> Any:  # numba types at compile time
     """``((w0 c[k-1] + w1 c[k]) + w2 c[k+1] + w3 c[k+2]) * scale + offset`` for the 4 columns
     of the C-contiguous (n, 4) numeric array ``c`` at once, as a 4-tuple of float64.
 
@@ -63,7 +66,7 @@ def cubic_row4(typingctx, codes, k, w0, w1, w2, w3, scale, offset):
         return None
     sig = quad(codes, k, w0, w1, w2, w3, scale, offset)
 
-    def codegen(context, builder, signature, args):
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         c_val, k_val, *weights, scale_val, offset_val = args
         data = context.make_array(signature.args[0])(context, builder, c_val).data
         k64 = context.cast(builder, k_val, signature.args[1], types.int64)

@@ -9,8 +9,12 @@ without ``__post_init__`` checks or ``__slots__``.
 
 from __future__ import annotations
 
+from typing import Any, TypeVar
 
-def evolve(obj, **changes):
+T = TypeVar("T")
+
+
+def evolve(obj: T, **changes: Any) -> T:
     """Copy of the frozen dataclass instance ``obj`` with ``changes`` applied."""
     new = object.__new__(type(obj))
     d = new.__dict__

@@ -17,11 +17,16 @@ kinematics filter.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..conventions import PA_PER_BAR
 from ..engine import EngineGeometry
+
+if TYPE_CHECKING:
+    from .cycle_store import EngineCycle
 
 __all__ = ["DEFAULT_INERTIA_KG_M2", "SynthesisedCycle", "inertia_from_metadata",
            "dx_dtheta_small_rl_m_per_rad", "gas_torques_nm", "synthesised_acceleration_rad_s2",
@@ -52,13 +57,13 @@ def inertia_from_metadata(metadata: dict) -> float:
         return DEFAULT_INERTIA_KG_M2
 
 
-def dx_dtheta_small_rl_m_per_rad(geometry: EngineGeometry, theta_local_deg) -> np.ndarray:
+def dx_dtheta_small_rl_m_per_rad(geometry: EngineGeometry, theta_local_deg: ArrayLike) -> np.ndarray:
     """Small r/l piston velocity factor ``r sin(theta) (1 + (r/l) cos(theta))``, m/rad."""
     th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
     return geometry.crank_radius_m * np.sin(th) * (1.0 + geometry.lambda_ratio * np.cos(th))
 
 
-def gas_torques_nm(theta_deg, p_cyl_bar, geometry: EngineGeometry,
+def gas_torques_nm(theta_deg: np.ndarray, p_cyl_bar: np.ndarray, geometry: EngineGeometry,
                    crankcase_bar: float = DEFAULT_CRANKCASE_BAR, exact: bool = True) -> np.ndarray:
     """Gas torque of every cylinder, N m.
 
@@ -89,7 +94,7 @@ def gas_torques_nm(theta_deg, p_cyl_bar, geometry: EngineGeometry,
     return (p - crankcase_bar) * (PA_PER_BAR * geometry.piston_area_m2) * dx
 
 
-def synthesised_acceleration_rad_s2(theta_deg, p_cyl_bar, geometry: EngineGeometry,
+def synthesised_acceleration_rad_s2(theta_deg: np.ndarray, p_cyl_bar: np.ndarray, geometry: EngineGeometry,
                                     inertia_kg_m2: float = DEFAULT_INERTIA_KG_M2,
                                     crankcase_bar: float = DEFAULT_CRANKCASE_BAR,
                                     exact: bool = True) -> np.ndarray:
@@ -100,7 +105,7 @@ def synthesised_acceleration_rad_s2(theta_deg, p_cyl_bar, geometry: EngineGeomet
         / inertia_kg_m2
 
 
-def synthesise_cycle(engine_cycle, geometry: EngineGeometry,
+def synthesise_cycle(engine_cycle: EngineCycle, geometry: EngineGeometry,
                      inertia_kg_m2: float = DEFAULT_INERTIA_KG_M2,
                      crankcase_bar: float = DEFAULT_CRANKCASE_BAR,
                      exact: bool = True) -> SynthesisedCycle:

@@ -40,6 +40,7 @@ teeth (24-bit classic CAN frames at 10 MHz: 1.68 s); a longer loss cannot be bri
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -51,6 +52,9 @@ from .kinematics import KinematicsState, kinematics_init
 from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
 from .state import evolve
+
+if TYPE_CHECKING:
+    from .tooth_calibration import ToothCalibration
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
            "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
@@ -399,7 +403,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     return new, out
 
 
-def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2,
+def tooth_kinematics_init(calibration: ToothCalibration | None = None, *, teeth: int = 60, missing: int = 2,
                           step_deg: float | None = None, timer_hz: float,
                           skip_beside_gap: bool = False) -> KinematicsState:
     """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).

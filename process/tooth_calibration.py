@@ -28,12 +28,15 @@ Stored as plain JSON (``kind = crankpress.tooth_calibration``), never a pickle.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.interpolate
 
-from ..recording.blocks import ToothBlock
+from ..recording.blocks import Block, ToothBlock
 from .calibration import (
     SPLINE_DEGREE,
     CalibrationError,
@@ -45,6 +48,7 @@ from .calibration import (
     table_fields,
     table_to_json,
 )
+from .revolutions import Revolutions
 from .teeth import teeth_init, teeth_step
 
 __all__ = ["ToothCalibration", "learn_tooth_angles", "learn_tooth_angles_from_blocks",
@@ -84,7 +88,7 @@ class ToothCalibration(LearnedTable):
     def to_json(self) -> str:
         return table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
 
-    def save(self, path, *, inputs=()) -> None:
+    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = ()) -> None:
         """Write the table as JSON; refuses to overwrite, or to write over ``inputs``."""
         save_new(path, self.to_json(), "tooth calibration", inputs)
 
@@ -124,7 +128,7 @@ class ToothCalibration(LearnedTable):
             raise CalibrationError(f"{origin}: not a tooth calibration table ({exc})") from None
 
     @classmethod
-    def load(cls, path) -> ToothCalibration:
+    def load(cls, path: str | Path) -> ToothCalibration:
         return cls.from_json(read_text(path), str(path))
 
 
@@ -144,7 +148,7 @@ def _segments(revolutions):
     return [(idx[a:b], start[a:b], marks[a:b], end[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def learn_tooth_angles(revolutions, timer_hz: float, *, method: str = "coast_down",
+def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, method: str = "coast_down",
                        teeth: int = 60, missing: int = 2, min_speed_fraction: float = 0.5,
                        skip_first: int = 1, whole_cycles: bool | None = None,
                        min_revolutions: int = 4, source: str = "") -> ToothCalibration:
@@ -208,7 +212,7 @@ def learn_tooth_angles(revolutions, timer_hz: float, *, method: str = "coast_dow
         extra={"whole_cycles": whole, "spline_degree": SPLINE_DEGREE})
 
 
-def learn_tooth_angles_from_blocks(blocks, **kwargs) -> ToothCalibration:
+def learn_tooth_angles_from_blocks(blocks: Iterable[Block], **kwargs: Any) -> ToothCalibration:
     """:func:`learn_tooth_angles` over the ToothBlocks of one stream (others are ignored)."""
     state, outs, timer_hz = None, [], None
     for block in blocks:

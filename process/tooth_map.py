@@ -19,6 +19,7 @@ since the stream's first tooth. Kinematics and pressure need one map for both:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from .calibration import EncoderCalibration
 from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
 from .state import evolve
+
+if TYPE_CHECKING:
+    from .tooth_calibration import ToothCalibration
 
 __all__ = ["kinematics_step_deg", "frame_shift_deg", "tooth_angles_deg", "tooth_mark_table", "origin_ticks",
            "on_adc_time_base"]
@@ -48,7 +52,7 @@ def frame_shift_deg(tdc_offset_deg: float | None) -> float:
     return float(tdc_offset_deg) % 360.0
 
 
-def tooth_angles_deg(calibration, teeth: int, missing: int) -> np.ndarray:
+def tooth_angles_deg(calibration: ToothCalibration | None, teeth: int, missing: int) -> np.ndarray:
     """Wheel-frame angle of each present tooth, deg: nominal pitch, or a tooth calibration's."""
     if calibration is None:
         return np.arange(teeth - missing) * (360.0 / teeth)
@@ -59,7 +63,8 @@ def tooth_angles_deg(calibration, teeth: int, missing: int) -> np.ndarray:
     return tooth_deg
 
 
-def tooth_mark_table(calibration, teeth: int, missing: int, tdc_offset_deg: float | None) -> EncoderCalibration:
+def tooth_mark_table(calibration: ToothCalibration | None, teeth: int, missing: int,
+                     tdc_offset_deg: float | None) -> EncoderCalibration:
     """The tooth angles in the chain's frame as the mark table the kinematics and pressure
     stages take (one mark per present tooth)."""
     marks = tooth_angles_deg(calibration, teeth, missing) + frame_shift_deg(tdc_offset_deg)

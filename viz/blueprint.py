@@ -31,7 +31,7 @@ def _cylinder_color(path: str):
     return CYLINDER_COLORS[(int(m.group(1)) - 1) % len(CYLINDER_COLORS)] if m else None
 
 
-def series_style(path: str):
+def series_style(path: str) -> rr.SeriesLines | rr.SeriesPoints | None:
     """How the scalar series at ``path`` is drawn, or ``None`` for Rerun's default.
 
     Per-cycle values (``/cycles/...``, ``/model/error/...``, the best epoch) are points;

@@ -8,8 +8,11 @@ Entity paths and timelines are in :mod:`crankpress.viz.paths` and docs/viewer.md
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
 import rerun as rr
+from numpy.typing import ArrayLike
 
 from ..recording import blocks as B
 from . import paths as P
@@ -38,8 +41,9 @@ def whole_degrees(theta_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]
     return seq[on_grid].astype(np.int64), on_grid
 
 
-def send_scalars(rec: rr.RecordingStream, path: str, values, *, time_s=None, crank_angle=None,
-                 cycle=None, epoch=None) -> None:
+def send_scalars(rec: rr.RecordingStream, path: str, values: ArrayLike, *, time_s: ArrayLike | None = None,
+                 crank_angle: ArrayLike | None = None, cycle: ArrayLike | None = None,
+                 epoch: ArrayLike | None = None) -> None:
     """One ``send_columns`` of the scalars ``values`` (n,) at ``path`` on the given timelines.
 
     ``time_s`` float seconds (duration timeline ``time``); ``crank_angle`` whole degrees;
@@ -58,7 +62,7 @@ def send_scalars(rec: rr.RecordingStream, path: str, values, *, time_s=None, cra
 class Styler:
     """Logs each path's :func:`~crankpress.viz.blueprint.series_style` once (static)."""
 
-    def __init__(self, rec: rr.RecordingStream):
+    def __init__(self, rec: rr.RecordingStream) -> None:
         self.rec = rec
         self.done: set[str] = set()
 
@@ -74,7 +78,7 @@ class Styler:
 class _Pending:
     """Series buffered per path (values and timelines as lists of arrays), sent by :meth:`flush`."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.series: dict[str, tuple[list, dict]] = {}
         self.scalars: dict[str, tuple[list, dict]] = {}
 
@@ -85,13 +89,13 @@ class _Pending:
         for name, column in idx.items():
             column.append(indexes[name])
 
-    def add(self, path: str, values, indexes: dict) -> None:
+    def add(self, path: str, values: ArrayLike, indexes: dict) -> None:
         vals, idx = self.series.setdefault(path, ([], {k: [] for k, v in indexes.items() if v is not None}))
         vals.append(np.asarray(values, dtype=np.float64))
         for name, column in idx.items():
             column.append(np.asarray(indexes[name]))
 
-    def flush(self, rec, style) -> None:
+    def flush(self, rec: rr.RecordingStream, style: Callable[[str], None]) -> None:
         series, self.series = self.series, {}
         for path, (vals, idx) in series.items():
             style(path)
@@ -106,8 +110,13 @@ class _Counter:
     """Unwrapping state of one encoder train."""
 
     __slots__ = ("next_edge", "last_raw", "abs_ticks", "t0_s", "abs0")
+    next_edge: int | None
+    last_raw: int
+    abs_ticks: int
+    t0_s: float
+    abs0: int
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.next_edge = None
 
 
@@ -158,7 +167,7 @@ class BlockLogger:
 
     def __init__(self, rec: rr.RecordingStream, *, include_truth: bool = False, adc_stride: int = 1,
                  trigger_angle_deg: float = 0.0, batch_s: float = 0.5, raw_kinematics: bool = True,
-                 compact: bool = False, cylinders=None):
+                 compact: bool = False, cylinders: Iterable[int] | None = None) -> None:
         if adc_stride < 1:
             raise ValueError(f"adc_stride must be >= 1, got {adc_stride}")
         self.rec = rec
@@ -171,7 +180,7 @@ class BlockLogger:
         self.compact = bool(compact)
         self.style = Styler(rec)
         self._pending = _Pending()
-        self._flushed_at_s = None
+        self._flushed_at_s: float | None = None
         self._counters: dict[str, _Counter] = {}
         self._handlers = {
             B.CounterBlock: self._counter, B.AnalogBlock: self._analog, B.Setpoint: self._setpoint,
@@ -182,7 +191,7 @@ class BlockLogger:
             self._handlers.update({B.TruthKinematics: self._truth_kinematics,
                                    B.TruthPressure: self._truth_pressure, B.TruthCycle: self._truth_cycle})
 
-    def __call__(self, block) -> None:
+    def __call__(self, block: B.Block) -> None:
         """Log one block (blocks of other types are ignored)."""
         handler = self._handlers.get(type(block))
         if handler is None:

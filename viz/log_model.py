@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import rerun as rr
+from numpy.typing import ArrayLike
 
 from . import paths as P
 from .log_blocks import Styler, send_scalars, whole_degrees
@@ -25,7 +26,8 @@ def _vector(name: str, x, n: int | None = None) -> np.ndarray:
     return a
 
 
-def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch: int, *,
+def log_training(rec: rr.RecordingStream, epochs: ArrayLike, train_err: ArrayLike, val_err: ArrayLike,
+                 best_epoch: int, *,
                  metric: str = "mse") -> None:
     """Training curves on the ``epoch`` timeline, with the chosen epoch marked.
 
@@ -61,8 +63,8 @@ def log_training(rec: rr.RecordingStream, epochs, train_err, val_err, best_epoch
     send_scalars(rec, P.TRAINING_BEST, val[hit[:1]], epoch=ep[hit[:1]])
 
 
-def log_reconstruction(rec: rr.RecordingStream, theta_deg, target_bar, predicted_bar, pmax_err_pct,
-                       angle_err_deg, *, cycles=None) -> None:
+def log_reconstruction(rec: rr.RecordingStream, theta_deg: ArrayLike, target_bar: ArrayLike, predicted_bar: ArrayLike,
+                       pmax_err_pct: ArrayLike, angle_err_deg: ArrayLike, *, cycles: ArrayLike | None = None) -> None:
     """Target against reconstructed pressure per cycle, and every cycle's errors.
 
     Parameters

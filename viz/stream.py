@@ -24,11 +24,18 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
 import rerun as rr
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
+
+    from ..recording.output import AtomicOutput
 
 #: Values of ``--viewer``.
 VIEWER_MODES = ("none", "spawn", "connect", "save")
@@ -60,7 +67,7 @@ class ViewerSpec:
     target: str | None = None
 
     @classmethod
-    def parse(cls, words) -> ViewerSpec:
+    def parse(cls, words: str | Sequence[str] | None) -> ViewerSpec:
         """``["save", "run.rrd"]`` / ``["connect"]`` / ``"none"`` -> a spec (ValueError if invalid)."""
         words = [words] if isinstance(words, str) else list(words or ["none"])
         mode, rest = words[0], words[1:]
@@ -95,15 +102,16 @@ class Viewer:
         the "follow the newest data" request).
     """
 
-    def __init__(self, rec, spec: ViewerSpec, errors=None, warn=None):
+    def __init__(self, rec: rr.RecordingStream | None, spec: ViewerSpec, errors: Iterable[str] | None = None,
+                 warn: Callable[[str], object] | None = None) -> None:
         self.rec = rec
         self.spec = spec
         self.errors = list(errors or [])
         self.notes: list[str] = []
         self._warn = warn if warn is not None else _stderr
-        self._loggers = []
+        self._loggers: list[Callable] = []
         self._follower: threading.Thread | None = None
-        self._output = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
+        self._output: AtomicOutput | None = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
 
     @property
     def enabled(self) -> bool:
@@ -117,7 +125,7 @@ class Viewer:
         self._warn(f"warning: {message} (the data path is not affected)")
         self.rec = None
 
-    def call(self, fn, *args, **kwargs) -> None:
+    def call(self, fn: Callable[..., object], *args: Any, **kwargs: Any) -> None:
         """Run ``fn(rec, *args, **kwargs)`` if enabled; a failure disables the viewer."""
         if self.rec is None:
             return
@@ -126,7 +134,7 @@ class Viewer:
         except Exception as exc:  # a viewer never stops the data path
             self.fail(getattr(fn, "__name__", repr(fn)), exc)
 
-    def listener(self, make_logger):
+    def listener(self, make_logger: Callable[[rr.RecordingStream], Callable[[Any], object]]) -> Callable[[Any], None]:
         """A block listener ``f(block)`` for the recorder or pipeline.
 
         ``make_logger(rec)`` builds the real listener (e.g.
@@ -141,7 +149,7 @@ class Viewer:
             except Exception as exc:
                 self.fail("listener", exc)
 
-        def listen(block) -> None:
+        def listen(block: Any) -> None:
             if logger is None or self.rec is None:
                 return
             try:
@@ -317,7 +325,8 @@ def _connect_target(url: str) -> tuple[str, int]:
 
 
 def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recording_name: str | None = None,
-                blueprint=None, follow: bool = True, warn=None) -> Viewer:
+                blueprint: rrb.Blueprint | None = None, follow: bool = True,
+                warn: Callable[[str], object] | None = None) -> Viewer:
     """Open the stream ``spec`` asks for; a failure gives a disabled :class:`Viewer`.
 
     Parameters
@@ -356,7 +365,7 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
             rec.save(str(output.begin()))
             viewer._output = output
         elif spec.mode == "connect":
-            host, port = _connect_target(spec.target)
+            host, port = _connect_target(spec.target or DEFAULT_URL)
             if not port_open(host, port):
                 raise RuntimeError(f"no viewer is listening at {spec.target} (start one with `rerun`)")
             url = spec.target
