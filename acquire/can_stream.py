@@ -119,8 +119,12 @@ class ToothStreamDecoder:
         self.counts.update(frames=0, teeth=0, ignored_frames=0, status_frames=0)
         # raw frames
         self._t0_host = None
-        self._raw_ts, self._raw_id, self._raw_dlc = [], [], []
-        self._raw_fd, self._raw_ext, self._raw_data = [], [], bytearray()
+        self._raw_ts: list[float] = []
+        self._raw_id: list[int] = []
+        self._raw_dlc: list[int] = []
+        self._raw_fd: list[bool] = []
+        self._raw_ext: list[bool] = []
+        self._raw_data = bytearray()
         # sequencing
         self._expected = None
         self._buffer: dict[int, bytes] = {}

@@ -110,7 +110,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
             if stop is not None:
                 # the recorder finishes the file and keeps it under its incomplete name
                 summary.wall_s = time.perf_counter() - t_start
-                stop.summary = summary
+                stop.summary = summary  # type: ignore[attr-defined]  # read by the command's handler
                 raise stop
     finally:
         bar.close()
@@ -124,7 +124,7 @@ def _cycles(summary: RecordSummary) -> int:
     return max(summary.revolution_edges - 1, 0) // 2
 
 
-def _mark_interrupted(rec, summary: RecordSummary, metadata: dict) -> None:
+def _mark_interrupted(rec: Recorder, summary: RecordSummary, metadata: dict) -> None:
     """The /events marker and the final ``interrupted`` metadata of a recording ended early."""
     requested = metadata.get("test_point", {}).get("cycles")
     cycles = _cycles(summary) if summary.revolution_edges else None
@@ -138,7 +138,7 @@ def _mark_interrupted(rec, summary: RecordSummary, metadata: dict) -> None:
     })
 
 
-def _write_all(source, rec, summary: RecordSummary, live: list, bar, shown: float) -> None:
+def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list, bar: tqdm, shown: float) -> None:
     """Every block of ``source`` into ``rec`` and the listeners ``live``, counted in ``summary``."""
     for block in source.blocks():
         rec.write(block)

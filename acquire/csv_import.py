@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..recording.blocks import AnalogBlock, CounterBlock, ToothBlock
 from .import_map import (
     ImportMap,
     MappedFileSource,
@@ -219,7 +220,7 @@ class CsvSource(MappedFileSource):
             t_s = d[self.time_column] * self.time_scale - self.t_first_s if self.time_column is not None else None
             if check is not None:
                 check.feed(t_s, first_line)
-            out = []
+            out: list[CounterBlock | AnalogBlock | ToothBlock] = []
             if analog is not None:
                 out += analog.feed(d, first_line)
             for name, e in edges.items():
@@ -249,7 +250,8 @@ class _UniformTime:
     """Checks that every step of the time column is within 1 % of ``1 / fs``, across blocks."""
 
     def __init__(self, src: CsvSource, fs: float) -> None:
-        self.src, self.dt, self.prev = src, 1.0 / fs, None
+        self.src, self.dt = src, 1.0 / fs
+        self.prev: float | None = None
 
     def feed(self, t_s: np.ndarray, first_line: int) -> None:
         t = t_s if self.prev is None else np.concatenate([[self.prev], t_s])
@@ -273,7 +275,7 @@ class _AnalogBlocks:
         self.per = max(1, int(round(src.block_s * fs)))
         self.pending: list = []
         self.first = 0  # sample index of the first pending row
-        self.chans = None
+        self.chans: tuple | None = None
 
     def feed(self, d: dict, first_line: int) -> list:
         chans, cols = [], []
@@ -324,7 +326,7 @@ class _EdgeBlocks:
         if not (self.timer_hz > 0 and math.isfinite(self.timer_hz)):
             raise SourceError(f"mapping: edges.{name}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
         self.falling = bool(table.get("falling", False))
-        self.prev_level = None
+        self.prev_level: bool | None = None
         self.pending = np.zeros(0)
         self.recent = np.zeros(0)  # the last two edges handed out (for the gap of the next one)
         self.count = 0
@@ -350,7 +352,7 @@ class _EdgeBlocks:
         if self.kind == "teeth":
             missing = int(self.t.get("missing", 2))
             gap = find_gaps(np.concatenate([self.recent, edges]), missing)[self.recent.size:]
-        out = []
+        out: list[CounterBlock | ToothBlock] = []
         for a, b in zip(starts.tolist(), stops.tolist()):
             if self.kind == "teeth":
                 out.append(tooth_block(edges[a:b], gap[a:b], channel=self.name, teeth=int(self.t.get("teeth", 60)),

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine import EngineDescription, EngineFileError
-from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, ToothBlock
 from .sampled_edges import (
     counter_block,
     detect_wheel,
@@ -134,7 +134,7 @@ class MappedFileSource(Source):
                               "(docs/importing.md)")
         if not (isinstance(block_s, (int, float)) and math.isfinite(block_s) and block_s > 0):
             raise SourceError(f"--block-s must be > 0 s (got {block_s}); e.g. 0.1 for 100 ms blocks")
-        return cls(path, mapping, block_s=block_s)
+        return cls(path, mapping, block_s=block_s)  # type: ignore[call-arg]  # the subclasses' __init__
 
 
 def _check_keys(where, table, allowed):
@@ -324,7 +324,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     block_s : float
         Data per block, s.
     """
-    out = []
+    out: list[CounterBlock | AnalogBlock | ToothBlock] = []
     for tr in place_counters(m, read, origin=origin).trains:
         for a, b in _splits(tr.t_s, block_s):
             out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
@@ -369,6 +369,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         gap = find_gaps(edges, missing) if kind == "teeth" else None
         for a, b in _splits(edges, block_s):
             if kind == "teeth":
+                assert gap is not None
                 out.append(tooth_block(edges[a:b], gap[a:b], channel=name, teeth=teeth, missing=missing,
                                        timer_hz=timer, first_tooth=a))
             else:
@@ -481,13 +482,15 @@ def place_counters(m: ImportMap, read: ChannelReader, *, origin: str = "file") -
                         for r, g in got.items() if "trigger_ticks" in g[5]), None)
     if trigger is None:
         trigger = next((int(g[4][0]) for g in got.values() if g[1] == CounterKind.EDGE_TIMESTAMP and g[4].size), None)
-    placed, meta = {}, {}
+    placed: dict[str, np.ndarray] = {}
+    meta: dict[str, object] = {}
     if trigger is not None:
         meta["trigger_ticks"] = int(trigger)
     for role, (_t, kind, tb, bits, ticks, _props) in got.items():
         if kind != CounterKind.EDGE_TIMESTAMP or not ticks.size:
             continue
         mod = 1 << bits
+        assert trigger is not None  # this train's first tick, if nothing else set it
         if not 0 <= trigger < 1 << 32:
             raise SourceError(f"{origin}: counters.trigger_ticks = {trigger} is not a 32-bit counter value "
                               "(0 .. 2**32 - 1)")

@@ -37,7 +37,7 @@ __all__ = ["TdmsSource", "daqmx_scaling"]
 _MAPPING_SCALE_KEYS = ("volts_per_code", "volts_offset")
 
 
-def _raw_dtype(channel) -> np.dtype:
+def _raw_dtype(channel: Any) -> np.dtype:
     """dtype of a channel's stored (unscaled) values (``channel.dtype`` is the scaled one)."""
     nptype = getattr(channel.data_type, "nptype", None)
     return np.dtype(nptype) if nptype is not None else np.dtype(object)
@@ -55,7 +55,8 @@ def daqmx_scaling(channel: Any, group: Any, file: Any) -> tuple:
     chain = S.get_scaling(channel.properties, group.properties, file.properties)
     if chain is None:
         return None, None, ""
-    scales, index = [], len(chain.scalings) - 1
+    scales: list = []
+    index: Any = len(chain.scalings) - 1  # int, or None past a raw-data scaler
     while index != S.RAW_DATA_INPUT_SOURCE:
         if not 0 <= index < len(chain.scalings):
             return "invalid", None, f"NI_Scale chain refers to scale {index}, which does not exist"
@@ -152,7 +153,7 @@ class TdmsSource(MappedFileSource):
         fs = 1.0 / float(inc) if inc else None
         return values, props, fs
 
-    def _plan(self, where: str, table: dict, ch) -> dict:
+    def _plan(self, where: str, table: dict, ch: Any) -> dict:
         """How an analogue channel's values are read and scaled (for ``_read`` and the metadata)."""
         if not where.startswith("analog."):
             return {"source": "none", "stored": "raw"}

@@ -31,7 +31,7 @@ DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semico
 _SNIFF_LINES = 20
 
 
-def _open(path: Path):
+def _open(path: Path) -> io.TextIOWrapper:
     return open(path, encoding="utf-8-sig")
 
 
@@ -120,7 +120,7 @@ class TextTable:
                           "and whitespace); give it in the mapping: [csv] delimiter = \",\" (or \"tab\", \";\", "
                           "\"whitespace\")")
 
-    def _split(self, line: str, delimiter="unset") -> list:
+    def _split(self, line: str, delimiter: str | None = "unset") -> list:
         d = self.delimiter if delimiter == "unset" else delimiter
         if d is None:
             return line.split()
@@ -190,7 +190,8 @@ class TextTable:
         n_cols = len(self.columns)
         if self.delimiter is None or (text.count(self.delimiter) == n_lines * (n_cols - 1) and '"' not in text):
             values = self._fast(text, n_lines * n_cols)
-            if values is None and empty_ok:  # empty cells as nan, then only the allowed columns may hold one
+            # empty cells as nan, then only the allowed columns may hold one
+            if values is None and empty_ok and self.delimiter is not None:
                 d = re.escape(self.delimiter)
                 values = self._fast(re.sub(f"(?:^|(?<={d}))(?={d}|$)", "nan", text, flags=re.M), n_lines * n_cols)
                 if values is not None:
@@ -205,7 +206,7 @@ class TextTable:
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
             return self._parse_slowly(text.splitlines(), cols, first, empty_ok)
 
-    def _fast(self, text: str, n_values: int):
+    def _fast(self, text: str, n_values: int) -> np.ndarray | None:
         """All values of whole lines by numpy's C parser, or ``None`` if they are not ``n_values``
         numbers (blank lines, empty or bad cells)."""
         flat = text if self.delimiter is None else text.replace(self.delimiter, " ")

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import scipy.interpolate
@@ -298,7 +299,7 @@ def calibrate_recording(path: str | Path) -> EncoderCalibration:
 
     rec = open_recording(path)
     topics = ["/raw/encoder/rev", "/raw/encoder/deg"]
-    blocks = (b for _, _, b in rec.iter_messages(topics))
+    blocks = cast("Iterator[CounterBlock]", (b for _, _, b in rec.iter_messages(topics)))
     return calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, source=str(Path(path).name),
                                  origin=counter_origin_from_metadata(rec.metadata))
 
@@ -321,7 +322,8 @@ def acceleration_ratio(cal: EncoderCalibration, blocks: Iterable[CounterBlock], 
     """
     ppr = cal.ppr
     e_state, r_state = edges_init(), RevolutionState(ppr=ppr)
-    ticks, timebase = [], None
+    ticks: list[np.ndarray] = []
+    timebase = None
     for block in blocks:
         e_state, edges = edges_step(e_state, block)
         timebase = edges.timebase_hz
@@ -332,6 +334,7 @@ def acceleration_ratio(cal: EncoderCalibration, blocks: Iterable[CounterBlock], 
             break
     if not ticks:
         return math.nan, 0
+    assert timebase is not None  # set by the block that gave the ticks
     t_s = np.stack(ticks[:max_revolutions]).astype(np.float64) / timebase  # (revs, ppr)
     nominal = np.full(ppr, 360.0 / ppr)
     calibrated = np.diff(np.asarray(cal.mark_deg, dtype=np.float64), append=360.0 + cal.mark_deg[0])

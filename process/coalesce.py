@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, fields, replace
 from operator import attrgetter
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,7 @@ def _merge_analog(run: list) -> AnalogBlock | AnalogRun:
     return run[0] if len(run) == 1 else AnalogRun(tuple(run))
 
 
-def _continues(prev, block) -> bool:
+def _continues(prev: Any, block: CounterBlock | AnalogBlock) -> bool:  # prev: of block's type
     if isinstance(block, CounterBlock):
         return (prev.channel == block.channel and prev.kind == block.kind and prev.bits == block.bits
                 and prev.first_edge + prev.ticks.shape[0] == block.first_edge)
@@ -82,7 +83,7 @@ def _continues(prev, block) -> bool:
             and _same_channels(prev.channels, block.channels))
 
 
-def _same_channels(a, b) -> bool:
+def _same_channels(a: tuple[AnalogChannel, ...], b: tuple[AnalogChannel, ...]) -> bool:
     """Channel descriptions equal field by field (decoded blocks hold distinct objects;
     ``astuple`` would deep-copy every field)."""
     return a is b or (len(a) == len(b) and list(map(_fields_of, a)) == list(map(_fields_of, b)))

@@ -108,7 +108,7 @@ def _time_at(t: np.ndarray, i: int, frac: float) -> float:
     return float(t[i0] + (i + frac - i0) * (t[i0 + 1] - t[i0]))
 
 
-def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
+def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list) -> tuple[list, list]:
     """Cylinder cycles ``ks`` (consecutive) of cylinder ``c``.
 
     Returns a list of :class:`CylinderCycle` or reason strings (one per cycle), and the
@@ -128,7 +128,9 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
     th_f, th_g = _local_grid(fine.step_deg, nf, off_f), _local_grid(grid.step_deg, ng, off_g)
     i_tdc = (nf - 1) // 2 - fine.store_first
     frac_tdc = -off_f / fine.step_deg
-    res, runs, run0 = [], [], None
+    res: list[CylinderCycle | str | None] = []
+    runs: list[tuple[int, np.ndarray]] = []
+    run0 = None
     for w, k in enumerate(ks):
         f0, f1, f2 = fpl[w:w + 3]
         if badf[w] == -1 and badg[w] == -1 and f0 == f0 and f1 == f1 and f2 == f2:  # (NaN: knot missing)
@@ -142,6 +144,7 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
             runs.append((run0, pf[run0:w]))
             run0 = None
         aw, bw = al[w], al[w] + CYCLE_DEG
+        assert state.phase_deg is not None  # cycles are cut only once the phase is decided
         shift_f, shift_g = int(round(state.phase_deg / fine.step_deg)), int(round(state.phase_deg / grid.step_deg))
         cyl = state.cylinders[c]
         r = window_reason(cyl, aw, bw, badf[w], iaf[w], shift_f, fine.step_deg, vals[w:w + 3])
@@ -155,21 +158,26 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list):
 
 def _covered_to(state: CyclesState) -> float:
     """Convention angle up to which both grids have been delivered."""
+    assert state.phase_deg is not None  # asked only once the phase is decided
     return min(state.fine.end * state.fine.step_deg, state.grid.end * state.grid.step_deg) \
         + state.phase_deg - 1.0
 
 
-def _advance(state: CyclesState, final: bool):
+def _advance(state: CyclesState, final: bool) -> tuple[CyclesState, CyclesOut]:
     cfg, n = state.config, state.n_cylinders
     knots = dict(state.knots)
     covered = _covered_to(state)
+    assert state.phase_deg is not None  # as _covered_to
     data_end = state.fine.end * state.fine.step_deg + state.phase_deg
     w = knot_reach_deg(state)
 
-    def ready(need, start):
+    def ready(need: float, start: float) -> bool:
         return start < data_end if final else need <= covered
 
-    ccs, ecs, skipped, fine_runs = [], [], [], []
+    ccs: list = []
+    ecs: list = []
+    skipped: list = []
+    fine_runs: list = []
     next_k = list(state.next_k)
     for c in range(n):
         ks = []

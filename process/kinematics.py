@@ -100,7 +100,7 @@ def kinematics_init(calibration: EncoderCalibration | None = None, *, ppr: int =
                            zero_phase_init(sos))
 
 
-def _differences(tail_t: np.ndarray, step_rad: float):
+def _differences(tail_t: np.ndarray, step_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and acceleration at the interior points of a run of grid times (the NumPy
     reference of :func:`_grid_times_and_differences`)."""
     dt_half = np.diff(tail_t)
@@ -125,11 +125,13 @@ def _grid_times_and_differences(node_th, node_t, first_grid, n_new, step, step_r
         alpha[i] = (step_rad / (tail[i + 2] - tail[i + 1]) - step_rad / (tail[i + 1] - tail[i])) / (0.5 * span)
 
 
-def _filter_and_emit(state: KinematicsState, t, w_raw, a_raw, first, flush=False):
+def _filter_and_emit(state: KinematicsState, t: np.ndarray, w_raw: np.ndarray, a_raw: np.ndarray, first: int,
+                     flush: bool = False) -> tuple[KinematicsState, CrankGrid | None]:
     """Push raw samples through both filters; return new state and a CrankGrid (or None)."""
     pend_t = np.concatenate((state.pending_t, t))
     pend_w = np.concatenate((state.pending_raw_w, w_raw))
     pend_a = np.concatenate((state.pending_raw_a, a_raw))
+    assert state.zp_omega is not None and state.zp_alpha is not None  # set when a segment starts
     (zp_w, w), (zp_a, a) = zero_phase_step_pair(state.zp_omega, state.zp_alpha, w_raw, a_raw)
     if flush:
         zp_w, w2 = zero_phase_flush(zp_w)
@@ -168,6 +170,7 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
             state = _end_segment(state, outputs)
             state = evolve(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
             continue
+        assert t is not None  # None together with theta
         if r != state.last_rev + 1:  # start a new segment
             state = _end_segment(state, outputs)
             first_grid = int(math.ceil(theta[1] / step))

@@ -76,6 +76,7 @@ def engine_cycles(state: CyclesState, knots: dict, ks: list) -> Sequence[EngineC
     rows = int(round((al[0] + CYCLE_DEG - s) / s)) - int(round(al[0] / s)) + 1
     p_cyl = np.empty((len(ks), rows, n))
     reasons: list[str | None] = [None] * len(ks)
+    assert state.phase_deg is not None  # cycles are cut only once the phase is decided
     shift = int(round(state.phase_deg / s))
     for c in range(n):
         lo0, hi0 = knot_span(state, c, al[0], al[0] + CYCLE_DEG - s)

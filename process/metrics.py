@@ -412,14 +412,17 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
 
 
 def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, config: MetricsConfig | None = None,
-                        runs: Sequence[tuple[int, int]] | None = None) -> np.ndarray:
+                        runs: Sequence[tuple[int, np.ndarray]] | None = None) -> np.ndarray:
     """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
     order of :class:`CycleFigures` after ``cylinder``; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
     outside the runs, or all without them, one call each)."""
     cfg = config if config is not None else MetricsConfig()
     out = np.empty((len(ccs), 9))
-    spans, i = [], 0  # (start, stop, rows or None); the gaps between runs as single cycles
+    # (start, stop, rows or None); the gaps between runs as single cycles
+    spans: list[tuple[int, int, np.ndarray | None]] = []
+    i = 0
+    rows: np.ndarray | None
     for start, rows in (runs or ()):
         spans += [(k, k + 1, None) for k in range(i, start)] + [(start, start + rows.shape[0], rows)]
         i = start + rows.shape[0]
@@ -479,7 +482,7 @@ def point_statistics(metrics: Sequence[Any]) -> dict:
     names = [k for k in rows[0] if k not in ("cycle", "cylinder")]
 
     def stats(sel: list[dict]) -> dict:
-        d = {"n_cycles": len(sel)}
+        d: dict[str, float] = {"n_cycles": len(sel)}
         for f in names:
             v = np.array([r[f] for r in sel], dtype=np.float64)
             d[f + "_mean"] = float(np.nanmean(v))

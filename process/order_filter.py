@@ -132,7 +132,8 @@ def zero_phase_step_pair(
     return _finish_backward(state_a, za, fa), _finish_backward(state_b, zb, fb)
 
 
-def _finish_backward(state: ZeroPhaseState, zi: np.ndarray, forward: np.ndarray):
+def _finish_backward(state: ZeroPhaseState, zi: np.ndarray,
+                     forward: np.ndarray) -> tuple[ZeroPhaseState, np.ndarray]:
     """Append the forward output; run the backward pass of every segment now complete."""
     pending = np.concatenate((state.pending, forward))
     seg, look = state.segment, state.lookahead

@@ -262,7 +262,7 @@ def _knot_polytropic(cyl, ia, m, buf_first, buf_end, store_first, v_rel, n_fixed
         n_out[i] = n
 
 
-def _polytropic_knots(state: CyclesState, c: int, ks) -> tuple:
+def _polytropic_knots(state: CyclesState, c: int, ks: Sequence[int]) -> tuple:
     """Offsets and exponents of the compression windows of column ``c`` in cycles ``ks``."""
     cfg, buf = state.config, state.fine
     s = buf.step_deg
@@ -280,7 +280,7 @@ def _polytropic_knots(state: CyclesState, c: int, ks) -> tuple:
     return vals, n_out
 
 
-def _knots_into(state: CyclesState, knots: dict, c: int, ks) -> None:
+def _knots_into(state: CyclesState, knots: dict, c: int, ks: Sequence[int]) -> None:
     """Compute the knots (c, k) for ``ks`` (one kernel call) and cache them in ``knots``."""
     buf, cfg = state.fine, state.config
     b = np.array([knot_deg(state, c, k) for k in ks]) - state.phase_deg  # trigger frame
@@ -331,6 +331,7 @@ def peg_batch(state: CyclesState, buf: GridBuffer, c: int, a_deg: np.ndarray, n_
     code (-2 outside, -1 complete, j >= 0 the first hole).
     """
     s = buf.step_deg
+    assert state.phase_deg is not None  # windows are pegged only once the phase is decided
     shift = int(round(state.phase_deg / s))
     nw = a_deg.shape[0]
     p = np.empty((nw, n_rows)) if out is None else out

@@ -11,7 +11,7 @@ channels), never a guess.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -26,7 +26,7 @@ class FiringTdcError(ValueError):
     """The firing TDC cannot be told from the pressure (no compression contrast)."""
 
 
-def _window_mean(buf: GridBuffer, col: int, a_deg: float, b_deg: float):
+def _window_mean(buf: GridBuffer, col: int, a_deg: float, b_deg: float) -> float | None:
     ia, ib = int(round(a_deg / buf.step_deg)), int(round(b_deg / buf.step_deg)) + 1
     if ia < buf.first or ib > buf.end:
         return None
@@ -34,13 +34,14 @@ def _window_mean(buf: GridBuffer, col: int, a_deg: float, b_deg: float):
     return None if m != m else float(m)
 
 
-def detect_phase(state: CyclesState) -> tuple[float | None, None]:
-    """(phase_deg, None) when decided, (None, None) while waiting; raises if ambiguous."""
+def detect_phase(state: CyclesState) -> float | None:
+    """The phase, deg (0.0 or 360.0), when decided; None while waiting; raises if ambiguous."""
     cfg, buf = state.config, state.fine
     tdc = state.tdc_deg  # of the indicated cylinders
     start = buf.first * buf.step_deg
     for j in range(int(start // CYCLE_DEG), int(start // CYCLE_DEG) + 4):
-        diffs, need = [], 0.0
+        diffs: list[float | None] = []
+        need = 0.0
         for c in range(state.n_cylinders):
             f0 = CYCLE_DEG * j + tdc[c] % CYCLE_DEG
             f1 = CYCLE_DEG * j + (tdc[c] + 360.0) % CYCLE_DEG
@@ -52,7 +53,7 @@ def detect_phase(state: CyclesState) -> tuple[float | None, None]:
             return None
         if any(d is None for d in diffs):
             continue  # a hole: try the next cycle
-        contrast = float(np.mean(diffs))
+        contrast = float(np.mean(cast("list[float]", diffs)))  # no None left
         if abs(contrast) < cfg.min_contrast_bar:
             raise FiringTdcError(
                 f"cannot tell the firing TDC: mean firing - gas-exchange pressure contrast "

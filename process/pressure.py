@@ -414,12 +414,12 @@ def _fir_decimate4(x, h, ratio, start, n_out, out):
         m += 2
 
 
-def _channel_scaling(block: AnalogBlock, col: tuple) -> tuple:
+def _channel_scaling(block: AnalogBlock | AnalogRun, col: tuple) -> tuple:
     return tuple((ch.volts_per_code, ch.volts_offset, ch.unit_per_volt, ch.unit_offset)
                  for ch in (block.channels[i] for i in col))
 
 
-def _add_samples(state: PressureState, block) -> PressureState:
+def _add_samples(state: PressureState, block: AnalogBlock | AnalogRun) -> PressureState:
     """Append the codes of an :class:`AnalogBlock` or of an :class:`~.coalesce.AnalogRun`
     (whose blocks share their channels and continue each other: checked on the first)."""
     cfg = state.config
@@ -471,6 +471,7 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
             theta, t = close(theta, t)
             last = -2
             continue
+        assert t_new is not None  # None together with th_new
         if r != last + 1:
             close(theta, t)
             theta, t = th_new, t_new
@@ -543,7 +544,7 @@ def _fine_room(state: PressureState, j0: int, j1: int, n_ch: int) -> PressureSta
                   fir_first=state.fir_first if continues else j0)
 
 
-def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
+def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray) -> tuple:
     """Compute every fine grid point of the node run ``th``/``tn`` whose node and sample
     stencils are complete, into the fine store (after the stretch it continues, or
     starting afresh at a hole).
@@ -593,7 +594,7 @@ def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray):
     return state, trace, j0 + m == j1, keep_n
 
 
-def _produce_grid(state: PressureState):
+def _produce_grid(state: PressureState) -> tuple[PressureState, AngleTrace | None]:
     """The grid points whose FIR stencil now lies in the fine store's hole-free stretch."""
     cfg = state.config
     ratio, half = cfg.ratio, (state.fir.shape[0] - 1) // 2

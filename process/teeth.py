@@ -377,6 +377,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     last_raw, last_ticks = state.last_raw, state.last_ticks
     if n:
         prev_raw = last_raw if state.origin_raw is not None else origin
+        assert prev_raw is not None  # origin is the first tick when there was none
         last_raw, last_ticks = _unwrap(raw, np.int64(prev_raw), np.int64(last_ticks),
                                        np.int64(1) << block.bits, ticks)
     seq = block.first_tooth + np.arange(n, dtype=np.int64)

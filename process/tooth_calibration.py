@@ -226,4 +226,5 @@ def learn_tooth_angles_from_blocks(blocks: Iterable[Block], **kwargs: Any) -> To
             outs.append(revs)
     if state is None:
         raise CalibrationError("no tooth blocks in the input")
+    assert timer_hz is not None  # set with state
     return learn_tooth_angles(outs, timer_hz, **kwargs)

@@ -26,7 +26,7 @@ BEST_COLOR = (255, 255, 0)
 _CYL = re.compile(r"cyl(\d+)")
 
 
-def _cylinder_color(path: str):
+def _cylinder_color(path: str) -> tuple[int, int, int] | None:
     m = _CYL.search(path)
     return CYLINDER_COLORS[(int(m.group(1)) - 1) % len(CYLINDER_COLORS)] if m else None
 
@@ -41,7 +41,7 @@ def series_style(path: str) -> rr.SeriesLines | rr.SeriesPoints | None:
     if path == P.TRAINING_BEST:
         return rr.SeriesPoints(names="best epoch", colors=BEST_COLOR, markers="diamond", marker_sizes=6.0)
     if path.startswith(P.TRAINING + "/"):
-        color = TRAIN_COLOR if leaf.startswith("train") else VAL_COLOR
+        color: tuple[int, int, int] | None = TRAIN_COLOR if leaf.startswith("train") else VAL_COLOR
         return rr.SeriesLines(names=leaf.replace("_", " "), colors=color, widths=1.5)
     if path.startswith((P.CYCLES + "/", P.MODEL_CYCLES + "/", P.TRUTH_CYCLES + "/")):
         m = _CYL.search(path)
@@ -64,7 +64,7 @@ def series_style(path: str) -> rr.SeriesLines | rr.SeriesPoints | None:
     return None
 
 
-def _window(timeline: str, deg: int):
+def _window(timeline: str, deg: int) -> rrb.VisibleTimeRange:
     """Show the last ``deg`` of ``timeline`` before the cursor (one engine cycle by default)."""
     return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.cursor_relative(seq=-deg),
                                 end=rrb.TimeRangeBoundary.cursor_relative())
@@ -87,7 +87,7 @@ def _whole_axis():
                                              end=rrb.TimeRangeBoundary.infinite()))
 
 
-def _engine_tab(window_deg: int, model: bool, provenance, n_cylinders: int) -> rrb.Container:
+def _engine_tab(window_deg: int, model: bool, provenance: rrb.View, n_cylinders: int) -> rrb.Container:
     angle = _window(P.CRANK_ANGLE, window_deg)
     whole = _everything(P.CRANK_ANGLE, P.CYCLE, P.TIME)
     kin = rrb.Vertical(

@@ -182,7 +182,7 @@ class BlockLogger:
         self._pending = _Pending()
         self._flushed_at_s: float | None = None
         self._counters: dict[str, _Counter] = {}
-        self._handlers = {
+        self._handlers: dict[type, Callable] = {
             B.CounterBlock: self._counter, B.AnalogBlock: self._analog, B.Setpoint: self._setpoint,
             B.Marker: self._marker, B.Kinematics: self._kinematics, B.CylinderPressure: self._pressure,
             B.MergedPressure: self._merged, B.CycleMetrics: self._cycle_metrics,
@@ -207,7 +207,7 @@ class BlockLogger:
         """Send everything buffered."""
         self._pending.flush(self.rec, self.style)
 
-    def _send(self, path: str, values, **indexes) -> None:
+    def _send(self, path: str, values: ArrayLike, **indexes: ArrayLike | None) -> None:
         self._pending.add(path, values, indexes)
 
     # -- raw -----------------------------------------------------------------------
@@ -285,7 +285,7 @@ class BlockLogger:
         for path, values in series:
             self._send(path, pick(values), time_s=None if self.compact else t_s, crank_angle=angle)
 
-    def _grid(self, theta0_deg: float, step_deg: float, n: int):
+    def _grid(self, theta0_deg: float, step_deg: float, n: int) -> tuple:
         return whole_degrees(theta0_deg + np.arange(n) * step_deg)
 
     def _pressure(self, b: B.CylinderPressure) -> None:

@@ -18,7 +18,7 @@ from .log_blocks import Styler, send_scalars, whole_degrees
 CYCLE_DEG = 720
 
 
-def _vector(name: str, x, n: int | None = None) -> np.ndarray:
+def _vector(name: str, x: ArrayLike, n: int | None = None) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != 1 or (n is not None and a.shape[0] != n):
         want = f"({n},)" if n is not None else "(n,)"

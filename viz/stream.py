@@ -157,7 +157,7 @@ class Viewer:
             except Exception as exc:  # a viewer never stops the data path
                 self.fail(f"logging a {type(block).__name__}", exc)
 
-        listen.logger = logger
+        listen.logger = logger  # type: ignore[attr-defined]  # the wrapped listener, for close()
         return listen
 
     def close(self, timeout_s: float = 10.0) -> None:
@@ -182,6 +182,8 @@ class Viewer:
                     output.abort()
                     self._warn(f"warning: viewer: {output.path} not written (the save failed)")
         except Exception as exc:
+            if output is None:  # _close_stream catches its own: only the save's commit/abort get here
+                raise
             self.errors.append(f"saving {output.path}: {exc}")
             self._warn(f"warning: viewer: {output.path} not written: {exc}")
             output.abort()
@@ -190,7 +192,7 @@ class Viewer:
             if follower is not None:  # normally long done: it only waits for the recording to show up
                 follower.join(timeout=min(timeout_s, 2.0))
 
-    def _close_stream(self, rec, timeout_s: float) -> None:
+    def _close_stream(self, rec: rr.RecordingStream, timeout_s: float) -> None:
         try:
             rec.flush(timeout_sec=timeout_s)
         except Exception as exc:
@@ -204,7 +206,7 @@ class Viewer:
     def __enter__(self) -> Viewer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
@@ -359,6 +361,8 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
         if spec.mode == "save":
             from ..recording.output import AtomicOutput
 
+            if spec.target is None:
+                raise ValueError("--viewer save needs a file name, e.g. --viewer save run.rrd")
             output = AtomicOutput(spec.target, overwrite=True, what="a viewer file")
             if not output.path.parent.is_dir():  # a viewer never makes folders
                 raise FileNotFoundError(f"folder {output.path.parent} does not exist")
@@ -390,7 +394,7 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
     return viewer
 
 
-def _blueprint_timeline(blueprint) -> str | None:
+def _blueprint_timeline(blueprint: rrb.Blueprint | None) -> str | None:
     """The timeline a blueprint's time panel selects, if it says (``rrb.TimePanel(timeline=...)``)."""
     timeline = getattr(getattr(blueprint, "time_panel", None), "timeline", None)
     return timeline if isinstance(timeline, str) else None

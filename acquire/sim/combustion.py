@@ -80,14 +80,15 @@ def draw_cycle_parameters(rng: np.random.Generator, n_cycles: int, n_cyl: int,
     return soc, dur, energy
 
 
-def wiebe_fraction(theta_deg: ArrayLike, soc_deg: ArrayLike, duration_deg: ArrayLike, a: float, m: float) -> np.ndarray:
+def wiebe_fraction(theta_deg: np.ndarray | float, soc_deg: np.ndarray | float, duration_deg: np.ndarray | float,
+                   a: float, m: float) -> np.ndarray:
     """Wiebe mass fraction burned (broadcasting ``theta`` against per-cycle arrays)."""
     s = np.clip((theta_deg - soc_deg) / duration_deg, 0.0, None)
     return 1.0 - np.exp(-a * s ** (m + 1.0))
 
 
 def pressure_traces_bar(geom: EngineGeometry, comb: CombustionConfig, gx: GasExchangeConfig, theta_deg: np.ndarray,
-                        p_man_bar: float, heat_j: ArrayLike, soc_deg: ArrayLike, duration_deg: ArrayLike,
+                        p_man_bar: float, heat_j: np.ndarray, soc_deg: np.ndarray, duration_deg: np.ndarray,
                         p_exh_bar: float | None = None) -> np.ndarray:
     """Absolute cylinder pressure traces, bar, one row per cycle.
 
@@ -133,7 +134,8 @@ def pressure_traces_bar(geom: EngineGeometry, comb: CombustionConfig, gx: GasExc
     return out
 
 
-def _open_phases(gx, theta_deg, i_ivc, i_evo, p_man_bar, p_exh, p_evo, out) -> None:
+def _open_phases(gx: GasExchangeConfig, theta_deg: np.ndarray, i_ivc: int, i_evo: int, p_man_bar: float,
+                 p_exh: float, p_evo: np.ndarray, out: np.ndarray) -> None:
     """Blowdown, exhaust stroke, overlap blend and intake stroke into ``out`` (rows = cycles)."""
     after = theta_deg[i_evo + 1:]
     s = np.clip((after - gx.evo_deg) / gx.blowdown_deg, 0.0, 1.0)

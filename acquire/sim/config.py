@@ -370,7 +370,7 @@ class SimConfig:
 
 #: Section name -> its dataclass, in the order of the fields of :class:`SimConfig` (the one
 #: list of sections; TOML files are written and checked in this order).
-_SECTIONS = {f.name: f.default_factory for f in dataclasses.fields(SimConfig)}
+_SECTIONS: dict[str, Any] = {f.name: f.default_factory for f in dataclasses.fields(SimConfig)}  # name -> class
 
 
 def _coerce(section, key, value, default):
@@ -394,7 +394,7 @@ def _coerce(section, key, value, default):
     return value
 
 
-def _toml_value(value) -> str:
+def _toml_value(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (int, float)):

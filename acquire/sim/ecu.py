@@ -185,7 +185,7 @@ class SimEcu:
         return len(frames)
 
 
-def inject_faults(frames: Sequence[can.Message], *, tooth_id: int, n_drop: int = 0, n_duplicate: int = 0,
+def inject_faults(frames: list[can.Message], *, tooth_id: int, n_drop: int = 0, n_duplicate: int = 0,
                   n_swap: int = 0, seed: int = 0, spacing: int = 12) -> tuple[list[can.Message], dict]:
     """Drop, duplicate and swap tooth frames on purpose.
 

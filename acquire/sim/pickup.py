@@ -151,7 +151,8 @@ def pickup_from_truth(truth_blocks: Iterable[TruthKinematics], cfg: PickupConfig
     return pickup_signal(theta, t, om, cfg, sample_rate_hz)
 
 
-def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray, rev0: int):
+def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray,
+                  rev0: int) -> tuple[np.ndarray, np.ndarray]:
     """Angle offset (in pitches) and height of the teeth ``k`` (0 where missing)."""
     n = cfg.teeth - cfg.missing
     pos = np.mod(k, cfg.teeth)
@@ -193,7 +194,8 @@ def pickup_signal(theta_deg: np.ndarray, t_s: np.ndarray, omega_rad_s: np.ndarra
     k_hi = math.ceil((theta[-1] - cfg.first_tooth_deg) / pitch) + 2
     rev0 = math.floor(k_lo / cfg.teeth)
     n_revs = math.floor(k_hi / cfg.teeth) - rev0 + 1
-    gap_ratio = rng.uniform(*cfg.gap_ratio_range, n_revs)
+    gap_lo, gap_hi = cfg.gap_ratio_range
+    gap_ratio = rng.uniform(gap_lo, gap_hi, n_revs)
     j0, j1 = math.ceil(t[0] * fs), math.floor(t[-1] * fs)
     ts = np.arange(j0, j1 + 1) / fs
     ang, w = _angle_at(theta, t, om, ts)

@@ -235,7 +235,7 @@ class SimTestBed(Source):
         p[dyn.P_TSTEP] = cfg.combustion.table_step_deg
         return p
 
-    def _generate_cycles(self, ks) -> None:
+    def _generate_cycles(self, ks: list[int]) -> None:
         """Pressure tables (and truth figures) of engine cycles ``ks``, into the cache."""
         if not ks:
             return
@@ -268,7 +268,7 @@ class SimTestBed(Source):
                     float(met["pmep_bar"][r]), float(released[r]), float(soc[r]),
                     float(dur[r]))
 
-    def _window(self, lo_deg: float, hi_deg: float):
+    def _window(self, lo_deg: float, hi_deg: float) -> tuple:
         """Tables covering every cylinder's cycle at angles ``lo..hi``; and their limit."""
         ka = int(self._cycle_of(lo_deg).min())
         kb = int(self._cycle_of(hi_deg).max()) + 1
@@ -351,7 +351,7 @@ class SimTestBed(Source):
 
     # ---- blocks -------------------------------------------------------------------------
     def blocks(self) -> Iterator:
-        self._edge_times = {}
+        self._edge_times: dict = {}
         self._jitter_rng = np.random.default_rng(self._jitter_seq)
         if self.mode == "coast_down":
             yield from self._blocks_coast_down()
@@ -391,7 +391,8 @@ class SimTestBed(Source):
         cfg = self.config
         h = self._h
         n_cyl = self.geometry.n_cylinders
-        self._tables, self._cycle_truth = {}, {}
+        self._tables: dict = {}
+        self._cycle_truth: dict = {}
         self._noise_rng = np.random.default_rng(self._noise_seq)
         yield Setpoint(0.0, self.speed_rpm, self.load_nm, self.mode)
         yield TruthEncoder(self.mark_deg.copy(), 0.0)

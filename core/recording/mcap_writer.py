@@ -150,6 +150,7 @@ class LevelledWriter:
             raise ValueError("LevelledWriter only writes zstd chunks")
         self._should_close = False
         self._wrapped = False
+        self._stream: IO[bytes]
         if isinstance(output, str):
             self._stream = open(output, "wb")
             self._should_close = True
@@ -161,7 +162,7 @@ class LevelledWriter:
         self.zstd_level = zstd_level
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._records = RecordBuilder()  # records waiting to be written to the stream
-        self._chunk = _OpenChunk() if use_chunking else None
+        self._chunk: _OpenChunk | None = _OpenChunk() if use_chunking else None
         self._chunk_size = chunk_size
         self._index_types = index_types
         self._repeat_channels = repeat_channels
@@ -371,7 +372,7 @@ class LevelledWriter:
             self._data_section_crc = zlib.crc32(data, self._data_section_crc)
         self._stream.write(data)
 
-    def _write_definition(self, record) -> None:
+    def _write_definition(self, record: Schema | Channel) -> None:
         """A Schema or Channel record into the chunk in progress (outside chunks: straight out)."""
         if self._chunk is not None:
             record.write(self._chunk.records)
@@ -380,7 +381,7 @@ class LevelledWriter:
             record.write(self._records)
 
     def _maybe_finish_chunk(self) -> None:
-        if self._chunk.size > self._chunk_size:
+        if self._chunk is not None and self._chunk.size > self._chunk_size:
             self._finish_chunk()
 
     def _finish_chunk(self) -> None:

@@ -147,6 +147,8 @@ class AtomicOutput:
         :class:`OutputExistsError` raised (the temporary file is removed).
         """
         tmp = self.temp_path
+        if tmp is None:
+            raise RuntimeError(f"{self.path}: commit() without begin() (or after abort())")
         try:
             fd = os.open(tmp, os.O_RDONLY)
             try:
@@ -185,12 +187,16 @@ class AtomicOutput:
             return None
         keep = self.keep_partial_as is not None if keep is None else keep
         if keep and tmp.exists():
-            target = self.keep_partial_as
+            name = self.keep_partial_as
+            if name is None:  # keep asked for without a name: it stays under its .partial name
+                self.kept_path = tmp
+                return tmp
+            target = name
             for n in range(1, 1000):
                 try:
                     os.link(tmp, target)
                 except FileExistsError:
-                    target = target.with_name(f"{self.keep_partial_as.stem}.{n}{self.keep_partial_as.suffix}")
+                    target = name.with_name(f"{name.stem}.{n}{name.suffix}")
                     continue
                 except OSError:
                     break

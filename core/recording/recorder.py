@@ -132,7 +132,7 @@ class Recorder:
         """Where an aborted live recording was kept (None otherwise)."""
         return self._output.kept_path
 
-    def _start(self, metadata, attachments) -> None:
+    def _start(self, metadata: dict | None, attachments: list | None) -> None:
         self._writer.start(profile=PROFILE, library=f"crankpress {__version__}; mcap {mcap.__version__}")
         root = {
             "format_version": str(FORMAT_VERSION),
@@ -256,7 +256,7 @@ class Recorder:
     def __enter__(self):
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
         if exc_type is None:
             self.close()
         else:

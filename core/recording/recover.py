@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
@@ -105,7 +106,7 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> Rec
             last_time = max(last_time, record.log_time)
 
         # everything in file order: metadata, attachments, loose messages and chunks
-        events = [(off, "metadata", m) for off, m in res.metadata]
+        events: list[tuple[int, str, Any]] = [(off, "metadata", m) for off, m in res.metadata]
         events += [(off, "attachment", a) for off, a in res.attachments]
         events += [(off, "message", m) for off, m in res.loose_messages]
         events += [(c.offset, "chunk", c) for c in res.kept_chunks]
