@@ -119,14 +119,36 @@ def test_public_functions_are_annotated(module_name):
 
 
 def test_the_walk_sees_methods_and_jitted_kernels():
-    """The walk is not vacuous: it finds a class's methods and a numba kernel's Python function."""
-    from crankpress.process import edges, state
+    """The walk is not vacuous: it finds classes' methods and the Python function of a numba kernel."""
+    import numba
 
-    names = dict(public_functions(importlib.import_module("crankpress.process.iir")))
-    assert names, "no public function found in process.iir"
-    assert any("." in n for n, _ in public_functions(state)) or any("." in n for n, _ in public_functions(edges))
+    names = [n for n, _ in public_functions(importlib.import_module("crankpress.recording.output"))]
+    assert {"check_output", "AtomicOutput.__init__", "AtomicOutput.commit"} <= set(names)
 
     def bare(x, y: int):
         return x
 
-    assert missing_annotations(bare, method=False) == ["x", "return"]
+    kernel = numba.njit(bare)  # not compiled until called
+    assert _python_function(kernel) is bare
+    assert missing_annotations(_python_function(kernel), method=False) == ["x", "return"]
+
+
+def test_every_package_ships_its_py_typed_marker():
+    """PEP 561: each installed package has a ``py.typed`` file, declared as its package data."""
+    import sys
+    from pathlib import Path
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    setuptools = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    dirs = setuptools["package-dir"]
+    assert len(setuptools["packages"]) == 8
+    for package in setuptools["packages"]:
+        assert "py.typed" in setuptools["package-data"].get(package, []), package
+        head = max((p for p in dirs if package == p or package.startswith(p + ".")), key=len)
+        folder = root / dirs[head] / package[len(head):].lstrip(".").replace(".", "/")
+        assert (folder / "py.typed").is_file(), folder
