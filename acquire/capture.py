@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
-from ..recording.blocks import CounterBlock, Marker
+from ..recording.blocks import Block, CounterBlock, Marker
 from ..recording.recorder import Recorder
+from .sources import Source
 
 
 class StopRecording(KeyboardInterrupt):
     """A signal (SIGINT, SIGTERM, SIGHUP) asking a recording to end like Ctrl-C; ``signal_name`` says which."""
 
-    def __init__(self, signal_name: str):
+    def __init__(self, signal_name: str) -> None:
         super().__init__(signal_name)
         self.signal_name = signal_name
 
@@ -57,8 +59,9 @@ class RecordSummary:
         return self.duration_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
-def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_metadata=None,
-           inputs=(), keep_partial_as=None) -> RecordSummary:
+def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Block], object]] = (),
+           overwrite: bool = False, progress: bool = True, extra_metadata: dict | None = None,
+           inputs: Iterable[str | Path] = (), keep_partial_as: str | Path | None = None) -> RecordSummary:
     """Record every block of ``source`` into a new MCAP file at ``path``.
 
     ``path`` appears only when the source is exhausted (see
@@ -107,7 +110,7 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
             if stop is not None:
                 # the recorder finishes the file and keeps it under its incomplete name
                 summary.wall_s = time.perf_counter() - t_start
-                stop.summary = summary
+                stop.summary = summary  # type: ignore[attr-defined]  # read by the command's handler
                 raise stop
     finally:
         bar.close()
@@ -121,7 +124,7 @@ def _cycles(summary: RecordSummary) -> int:
     return max(summary.revolution_edges - 1, 0) // 2
 
 
-def _mark_interrupted(rec, summary: RecordSummary, metadata: dict) -> None:
+def _mark_interrupted(rec: Recorder, summary: RecordSummary, metadata: dict) -> None:
     """The /events marker and the final ``interrupted`` metadata of a recording ended early."""
     requested = metadata.get("test_point", {}).get("cycles")
     cycles = _cycles(summary) if summary.revolution_edges else None
@@ -135,7 +138,7 @@ def _mark_interrupted(rec, summary: RecordSummary, metadata: dict) -> None:
     })
 
 
-def _write_all(source, rec, summary: RecordSummary, live: list, bar, shown: float) -> None:
+def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list, bar: tqdm, shown: float) -> None:
     """Every block of ``source`` into ``rec`` and the listeners ``live``, counted in ``summary``."""
     for block in source.blocks():
         rec.write(block)

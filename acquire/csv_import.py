@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..recording.blocks import AnalogBlock, CounterBlock, ToothBlock
 from .import_map import (
     ImportMap,
     MappedFileSource,
@@ -65,7 +66,7 @@ class CsvSource(MappedFileSource):
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv", "sensors")
 
-    def __init__(self, path, mapping, *, block_s: float = 0.1):
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
@@ -184,7 +185,7 @@ class CsvSource(MappedFileSource):
         counters = {t["column"] for t in m.counters.values()}
         cols = self.table.read(names, allow_empty=counters)
 
-        def read(where, table):
+        def read(where: str, table: dict) -> tuple[np.ndarray, dict, float | None]:
             v = cols[table["column"]]
             if where.startswith("counters."):
                 v = v[~np.isnan(v)]
@@ -219,7 +220,7 @@ class CsvSource(MappedFileSource):
             t_s = d[self.time_column] * self.time_scale - self.t_first_s if self.time_column is not None else None
             if check is not None:
                 check.feed(t_s, first_line)
-            out = []
+            out: list[CounterBlock | AnalogBlock | ToothBlock] = []
             if analog is not None:
                 out += analog.feed(d, first_line)
             for name, e in edges.items():
@@ -248,8 +249,9 @@ class CsvSource(MappedFileSource):
 class _UniformTime:
     """Checks that every step of the time column is within 1 % of ``1 / fs``, across blocks."""
 
-    def __init__(self, src: CsvSource, fs: float):
-        self.src, self.dt, self.prev = src, 1.0 / fs, None
+    def __init__(self, src: CsvSource, fs: float) -> None:
+        self.src, self.dt = src, 1.0 / fs
+        self.prev: float | None = None
 
     def feed(self, t_s: np.ndarray, first_line: int) -> None:
         t = t_s if self.prev is None else np.concatenate([[self.prev], t_s])
@@ -268,12 +270,12 @@ class _UniformTime:
 class _AnalogBlocks:
     """Analogue blocks of ``round(block_s * fs)`` rows, the same however the rows arrive."""
 
-    def __init__(self, src: CsvSource, fs: float):
+    def __init__(self, src: CsvSource, fs: float) -> None:
         self.src, self.fs = src, fs
         self.per = max(1, int(round(src.block_s * fs)))
         self.pending: list = []
         self.first = 0  # sample index of the first pending row
-        self.chans = None
+        self.chans: tuple | None = None
 
     def feed(self, d: dict, first_line: int) -> list:
         chans, cols = [], []
@@ -317,14 +319,14 @@ class _EdgeBlocks:
     on how the rows arrive; a window is handed out once a later row has been seen.
     """
 
-    def __init__(self, name: str, table: dict, block_s: float):
+    def __init__(self, name: str, table: dict, block_s: float) -> None:
         self.name, self.t, self.block_s = name, table, block_s
         self.kind = table.get("kind", "teeth")
         self.timer_hz = float(table.get("timer_hz", 80e6))
         if not (self.timer_hz > 0 and math.isfinite(self.timer_hz)):
             raise SourceError(f"mapping: edges.{name}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
         self.falling = bool(table.get("falling", False))
-        self.prev_level = None
+        self.prev_level: bool | None = None
         self.pending = np.zeros(0)
         self.recent = np.zeros(0)  # the last two edges handed out (for the gap of the next one)
         self.count = 0
@@ -350,7 +352,7 @@ class _EdgeBlocks:
         if self.kind == "teeth":
             missing = int(self.t.get("missing", 2))
             gap = find_gaps(np.concatenate([self.recent, edges]), missing)[self.recent.size:]
-        out = []
+        out: list[CounterBlock | ToothBlock] = []
         for a, b in zip(starts.tolist(), stops.tolist()):
             if self.kind == "teeth":
                 out.append(tooth_block(edges[a:b], gap[a:b], channel=self.name, teeth=int(self.t.get("teeth", 60)),

@@ -40,13 +40,14 @@ from __future__ import annotations
 import math
 import re
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..engine import EngineDescription, EngineFileError
-from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, ToothBlock
 from .sampled_edges import (
     counter_block,
     detect_wheel,
@@ -57,6 +58,10 @@ from .sampled_edges import (
     tooth_block,
 )
 from .sources import Option, Source, SourceError
+
+#: ``read(where, table) -> (values, properties, sample_rate_hz or None)`` of one mapped channel
+#: (``where`` is its place in the mapping, e.g. ``"counters.deg"``); see :func:`build_blocks`.
+ChannelReader = Callable[[str, dict], tuple[np.ndarray, dict, "float | None"]]
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -99,7 +104,7 @@ class ImportMap:
     #: The ``[engine]`` (+ ``[operating_point]``) tables as an engine description, None if absent.
     engine: EngineDescription | None = None
 
-    def entries(self):
+    def entries(self) -> Iterator[tuple[str, dict]]:
         """``(where-in-mapping, table)`` of every mapped source channel."""
         for role, t in self.counters.items():
             yield f"counters.{role}", t
@@ -121,14 +126,15 @@ class MappedFileSource(Source):
     )
 
     @classmethod
-    def from_options(cls, path, *, mapping=None, block_s=0.1) -> MappedFileSource:
+    def from_options(cls, path: str | Path, *, mapping: str | Path | None = None,
+                     block_s: float = 0.1) -> MappedFileSource:
         """The source of ``path``; ``mapping`` (``--map``) is required."""
         if mapping is None:
             raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
                               "(docs/importing.md)")
         if not (isinstance(block_s, (int, float)) and math.isfinite(block_s) and block_s > 0):
             raise SourceError(f"--block-s must be > 0 s (got {block_s}); e.g. 0.1 for 100 ms blocks")
-        return cls(path, mapping, block_s=block_s)
+        return cls(path, mapping, block_s=block_s)  # type: ignore[call-arg]  # the subclasses' __init__
 
 
 def _check_keys(where, table, allowed):
@@ -144,7 +150,7 @@ def _check_keys(where, table, allowed):
                               f"(e.g. {key} = \"...\" in quotes)")
 
 
-def load_map(path) -> ImportMap:
+def load_map(path: str | Path) -> ImportMap:
     """Read and validate a mapping TOML file (errors name the offending table/key)."""
     try:
         text = open(path, encoding="utf-8").read()
@@ -306,7 +312,7 @@ def _prop(table, props, key, default):
     return default
 
 
-def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "file") -> list:
+def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file") -> list:
     """Raw blocks of every mapped channel, sorted by time.
 
     Parameters
@@ -318,7 +324,7 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
     block_s : float
         Data per block, s.
     """
-    out = []
+    out: list[CounterBlock | AnalogBlock | ToothBlock] = []
     for tr in place_counters(m, read, origin=origin).trains:
         for a, b in _splits(tr.t_s, block_s):
             out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
@@ -363,6 +369,7 @@ def build_blocks(m: ImportMap, read, *, block_s: float = 0.1, origin: str = "fil
         gap = find_gaps(edges, missing) if kind == "teeth" else None
         for a, b in _splits(edges, block_s):
             if kind == "teeth":
+                assert gap is not None
                 out.append(tooth_block(edges[a:b], gap[a:b], channel=name, teeth=teeth, missing=missing,
                                        timer_hz=timer, first_tooth=a))
             else:
@@ -453,7 +460,7 @@ def _read_counter(m, role, read, origin):
     return t, kind, tb, bits, ticks, props
 
 
-def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacement:
+def place_counters(m: ImportMap, read: ChannelReader, *, origin: str = "file") -> CounterPlacement:
     """Put every mapped counter train on one time axis, t = 0 at the start trigger.
 
     Edge-timestamp trains share one free-running timebase: the trigger's counter value is
@@ -475,13 +482,15 @@ def place_counters(m: ImportMap, read, *, origin: str = "file") -> CounterPlacem
                         for r, g in got.items() if "trigger_ticks" in g[5]), None)
     if trigger is None:
         trigger = next((int(g[4][0]) for g in got.values() if g[1] == CounterKind.EDGE_TIMESTAMP and g[4].size), None)
-    placed, meta = {}, {}
+    placed: dict[str, np.ndarray] = {}
+    meta: dict[str, object] = {}
     if trigger is not None:
         meta["trigger_ticks"] = int(trigger)
     for role, (_t, kind, tb, bits, ticks, _props) in got.items():
         if kind != CounterKind.EDGE_TIMESTAMP or not ticks.size:
             continue
         mod = 1 << bits
+        assert trigger is not None  # this train's first tick, if nothing else set it
         if not 0 <= trigger < 1 << 32:
             raise SourceError(f"{origin}: counters.trigger_ticks = {trigger} is not a 32-bit counter value "
                               "(0 .. 2**32 - 1)")
@@ -530,7 +539,7 @@ def sampled_encoder_metadata(m: ImportMap) -> dict:
     return {"trigger_ticks": 0, "note": "sampled encoder signals: ticks count from the file's first sample"}
 
 
-def counters_metadata(m: ImportMap, read, *, origin: str = "file") -> dict:
+def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file") -> dict:
     """The ``sensors.counters`` metadata of an import: each train's mapping table, with the
     resolved ``trigger_ticks`` and period trains' ``first_edge_ticks`` (see :func:`place_counters`)."""
     out = {r: dict(t) for r, t in m.counters.items()}

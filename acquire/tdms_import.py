@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,13 +37,13 @@ __all__ = ["TdmsSource", "daqmx_scaling"]
 _MAPPING_SCALE_KEYS = ("volts_per_code", "volts_offset")
 
 
-def _raw_dtype(channel) -> np.dtype:
+def _raw_dtype(channel: Any) -> np.dtype:
     """dtype of a channel's stored (unscaled) values (``channel.dtype`` is the scaled one)."""
     nptype = getattr(channel.data_type, "nptype", None)
     return np.dtype(nptype) if nptype is not None else np.dtype(object)
 
 
-def daqmx_scaling(channel, group, file) -> tuple:
+def daqmx_scaling(channel: Any, group: Any, file: Any) -> tuple:
     """The DAQmx scale chain of a TDMS channel, as ``(kind, linear, description)``.
 
     ``kind`` is ``None`` (no chain, or the data were stored scaled), ``"linear"`` (every
@@ -54,7 +55,8 @@ def daqmx_scaling(channel, group, file) -> tuple:
     chain = S.get_scaling(channel.properties, group.properties, file.properties)
     if chain is None:
         return None, None, ""
-    scales, index = [], len(chain.scalings) - 1
+    scales: list = []
+    index: Any = len(chain.scalings) - 1  # int, or None past a raw-data scaler
     while index != S.RAW_DATA_INPUT_SOURCE:
         if not 0 <= index < len(chain.scalings):
             return "invalid", None, f"NI_Scale chain refers to scale {index}, which does not exist"
@@ -101,7 +103,7 @@ class TdmsSource(MappedFileSource):
     description = "LabVIEW / NI TDMS file, channels mapped to roles by --map (needs the tdms extra)"
     metadata_sections = ("tdms", "sensors")
 
-    def __init__(self, path, mapping, *, block_s: float = 0.1):
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
         try:
             import nptdms
         except ImportError as exc:
@@ -151,7 +153,7 @@ class TdmsSource(MappedFileSource):
         fs = 1.0 / float(inc) if inc else None
         return values, props, fs
 
-    def _plan(self, where: str, table: dict, ch) -> dict:
+    def _plan(self, where: str, table: dict, ch: Any) -> dict:
         """How an analogue channel's values are read and scaled (for ``_read`` and the metadata)."""
         if not where.startswith("analog."):
             return {"source": "none", "stored": "raw"}

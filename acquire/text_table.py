@@ -16,7 +16,7 @@ import io
 import itertools
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +31,7 @@ DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semico
 _SNIFF_LINES = 20
 
 
-def _open(path: Path):
+def _open(path: Path) -> io.TextIOWrapper:
     return open(path, encoding="utf-8-sig")
 
 
@@ -55,7 +55,8 @@ class TextTable:
         Text per block of :meth:`chunks` (whole lines; a longer line makes a longer block).
     """
 
-    def __init__(self, path, *, delimiter=None, columns=None, decimal=".", skip_rows=0, chunk_bytes=1 << 19):
+    def __init__(self, path: str | Path, *, delimiter: str | None = None, columns: Sequence[str] | None = None,
+                 decimal: str = ".", skip_rows: int = 0, chunk_bytes: int = 1 << 19) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such file")
@@ -119,7 +120,7 @@ class TextTable:
                           "and whitespace); give it in the mapping: [csv] delimiter = \",\" (or \"tab\", \";\", "
                           "\"whitespace\")")
 
-    def _split(self, line: str, delimiter="unset") -> list:
+    def _split(self, line: str, delimiter: str | None = "unset") -> list:
         d = self.delimiter if delimiter == "unset" else delimiter
         if d is None:
             return line.split()
@@ -133,7 +134,7 @@ class TextTable:
             raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; its columns: "
                               f"{', '.join(repr(c) for c in self.columns)}") from None
 
-    def chunks(self, names, *, allow_empty=()) -> Iterator[tuple[int, dict]]:
+    def chunks(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> Iterator[tuple[int, dict]]:
         """Yield ``(first line number, {name: float64 array})`` per block of whole lines
         (about ``chunk_bytes`` of text each).
 
@@ -174,7 +175,7 @@ class TextTable:
                 if not block:
                     return
 
-    def read(self, names, *, allow_empty=()) -> dict:
+    def read(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> dict:
         """The whole columns at once (:meth:`chunks` concatenated)."""
         parts = [d for _, d in self.chunks(names, allow_empty=allow_empty)]
         names = list(dict.fromkeys(names))
@@ -189,7 +190,8 @@ class TextTable:
         n_cols = len(self.columns)
         if self.delimiter is None or (text.count(self.delimiter) == n_lines * (n_cols - 1) and '"' not in text):
             values = self._fast(text, n_lines * n_cols)
-            if values is None and empty_ok:  # empty cells as nan, then only the allowed columns may hold one
+            # empty cells as nan, then only the allowed columns may hold one
+            if values is None and empty_ok and self.delimiter is not None:
                 d = re.escape(self.delimiter)
                 values = self._fast(re.sub(f"(?:^|(?<={d}))(?={d}|$)", "nan", text, flags=re.M), n_lines * n_cols)
                 if values is not None:
@@ -204,7 +206,7 @@ class TextTable:
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
             return self._parse_slowly(text.splitlines(), cols, first, empty_ok)
 
-    def _fast(self, text: str, n_values: int):
+    def _fast(self, text: str, n_values: int) -> np.ndarray | None:
         """All values of whole lines by numpy's C parser, or ``None`` if they are not ``n_values``
         numbers (blank lines, empty or bad cells)."""
         flat = text if self.delimiter is None else text.replace(self.delimiter, " ")

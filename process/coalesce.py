@@ -11,12 +11,14 @@ only refers to them: the pressure stage copies their codes once, into its own bu
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, fields, replace
 from operator import attrgetter
+from typing import Any
 
 import numpy as np
 
-from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock
+from ..recording.blocks import AnalogBlock, AnalogChannel, Block, CounterBlock
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ def _merge_analog(run: list) -> AnalogBlock | AnalogRun:
     return run[0] if len(run) == 1 else AnalogRun(tuple(run))
 
 
-def _continues(prev, block) -> bool:
+def _continues(prev: Any, block: CounterBlock | AnalogBlock) -> bool:  # prev: of block's type
     if isinstance(block, CounterBlock):
         return (prev.channel == block.channel and prev.kind == block.kind and prev.bits == block.bits
                 and prev.first_edge + prev.ticks.shape[0] == block.first_edge)
@@ -81,7 +83,7 @@ def _continues(prev, block) -> bool:
             and _same_channels(prev.channels, block.channels))
 
 
-def _same_channels(a, b) -> bool:
+def _same_channels(a: tuple[AnalogChannel, ...], b: tuple[AnalogChannel, ...]) -> bool:
     """Channel descriptions equal field by field (decoded blocks hold distinct objects;
     ``astuple`` would deep-copy every field)."""
     return a is b or (len(a) == len(b) and list(map(_fields_of, a)) == list(map(_fields_of, b)))
@@ -91,7 +93,7 @@ def _same_channels(a, b) -> bool:
 _fields_of = attrgetter(*(f.name for f in fields(AnalogChannel)))
 
 
-def coalesce(blocks, span_s: float = 5.0):
+def coalesce(blocks: Iterable[Block], span_s: float = 5.0) -> Iterator[Block | AnalogRun]:
     """Yield the raw blocks of ``blocks`` merged into runs of about ``span_s`` seconds.
 
     Counter blocks of one train are concatenated, analogue blocks that continue each
@@ -102,7 +104,7 @@ def coalesce(blocks, span_s: float = 5.0):
     order: list = []
     t0 = None
 
-    def flush():
+    def flush() -> Iterator[Block | AnalogRun]:
         for key in order:
             run = runs[key]
             yield _merge_counters(run) if key is not None else _merge_analog(run)

@@ -40,6 +40,7 @@ teeth (24-bit classic CAN frames at 10 MHz: 1.68 s); a longer loss cannot be bri
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -51,6 +52,9 @@ from .kinematics import KinematicsState, kinematics_init
 from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
 from .state import evolve
+
+if TYPE_CHECKING:
+    from .tooth_calibration import ToothCalibration
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
            "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
@@ -373,6 +377,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     last_raw, last_ticks = state.last_raw, state.last_ticks
     if n:
         prev_raw = last_raw if state.origin_raw is not None else origin
+        assert prev_raw is not None  # origin is the first tick when there was none
         last_raw, last_ticks = _unwrap(raw, np.int64(prev_raw), np.int64(last_ticks),
                                        np.int64(1) << block.bits, ticks)
     seq = block.first_tooth + np.arange(n, dtype=np.int64)
@@ -399,7 +404,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     return new, out
 
 
-def tooth_kinematics_init(calibration=None, *, teeth: int = 60, missing: int = 2,
+def tooth_kinematics_init(calibration: ToothCalibration | None = None, *, teeth: int = 60, missing: int = 2,
                           step_deg: float | None = None, timer_hz: float,
                           skip_beside_gap: bool = False) -> KinematicsState:
     """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).

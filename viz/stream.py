@@ -24,11 +24,18 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
 import rerun as rr
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
+
+    from ..recording.output import AtomicOutput
 
 #: Values of ``--viewer``.
 VIEWER_MODES = ("none", "spawn", "connect", "save")
@@ -60,7 +67,7 @@ class ViewerSpec:
     target: str | None = None
 
     @classmethod
-    def parse(cls, words) -> ViewerSpec:
+    def parse(cls, words: str | Sequence[str] | None) -> ViewerSpec:
         """``["save", "run.rrd"]`` / ``["connect"]`` / ``"none"`` -> a spec (ValueError if invalid)."""
         words = [words] if isinstance(words, str) else list(words or ["none"])
         mode, rest = words[0], words[1:]
@@ -95,15 +102,16 @@ class Viewer:
         the "follow the newest data" request).
     """
 
-    def __init__(self, rec, spec: ViewerSpec, errors=None, warn=None):
+    def __init__(self, rec: rr.RecordingStream | None, spec: ViewerSpec, errors: Iterable[str] | None = None,
+                 warn: Callable[[str], object] | None = None) -> None:
         self.rec = rec
         self.spec = spec
         self.errors = list(errors or [])
         self.notes: list[str] = []
         self._warn = warn if warn is not None else _stderr
-        self._loggers = []
+        self._loggers: list[Callable] = []
         self._follower: threading.Thread | None = None
-        self._output = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
+        self._output: AtomicOutput | None = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
 
     @property
     def enabled(self) -> bool:
@@ -117,7 +125,7 @@ class Viewer:
         self._warn(f"warning: {message} (the data path is not affected)")
         self.rec = None
 
-    def call(self, fn, *args, **kwargs) -> None:
+    def call(self, fn: Callable[..., object], *args: Any, **kwargs: Any) -> None:
         """Run ``fn(rec, *args, **kwargs)`` if enabled; a failure disables the viewer."""
         if self.rec is None:
             return
@@ -126,7 +134,7 @@ class Viewer:
         except Exception as exc:  # a viewer never stops the data path
             self.fail(getattr(fn, "__name__", repr(fn)), exc)
 
-    def listener(self, make_logger):
+    def listener(self, make_logger: Callable[[rr.RecordingStream], Callable[[Any], object]]) -> Callable[[Any], None]:
         """A block listener ``f(block)`` for the recorder or pipeline.
 
         ``make_logger(rec)`` builds the real listener (e.g.
@@ -141,7 +149,7 @@ class Viewer:
             except Exception as exc:
                 self.fail("listener", exc)
 
-        def listen(block) -> None:
+        def listen(block: Any) -> None:
             if logger is None or self.rec is None:
                 return
             try:
@@ -149,7 +157,7 @@ class Viewer:
             except Exception as exc:  # a viewer never stops the data path
                 self.fail(f"logging a {type(block).__name__}", exc)
 
-        listen.logger = logger
+        listen.logger = logger  # type: ignore[attr-defined]  # the wrapped listener, for close()
         return listen
 
     def close(self, timeout_s: float = 10.0) -> None:
@@ -174,6 +182,8 @@ class Viewer:
                     output.abort()
                     self._warn(f"warning: viewer: {output.path} not written (the save failed)")
         except Exception as exc:
+            if output is None:  # _close_stream catches its own: only the save's commit/abort get here
+                raise
             self.errors.append(f"saving {output.path}: {exc}")
             self._warn(f"warning: viewer: {output.path} not written: {exc}")
             output.abort()
@@ -182,7 +192,7 @@ class Viewer:
             if follower is not None:  # normally long done: it only waits for the recording to show up
                 follower.join(timeout=min(timeout_s, 2.0))
 
-    def _close_stream(self, rec, timeout_s: float) -> None:
+    def _close_stream(self, rec: rr.RecordingStream, timeout_s: float) -> None:
         try:
             rec.flush(timeout_sec=timeout_s)
         except Exception as exc:
@@ -196,7 +206,7 @@ class Viewer:
     def __enter__(self) -> Viewer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
@@ -317,7 +327,8 @@ def _connect_target(url: str) -> tuple[str, int]:
 
 
 def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recording_name: str | None = None,
-                blueprint=None, follow: bool = True, warn=None) -> Viewer:
+                blueprint: rrb.Blueprint | None = None, follow: bool = True,
+                warn: Callable[[str], object] | None = None) -> Viewer:
     """Open the stream ``spec`` asks for; a failure gives a disabled :class:`Viewer`.
 
     Parameters
@@ -350,13 +361,15 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
         if spec.mode == "save":
             from ..recording.output import AtomicOutput
 
+            if spec.target is None:
+                raise ValueError("--viewer save needs a file name, e.g. --viewer save run.rrd")
             output = AtomicOutput(spec.target, overwrite=True, what="a viewer file")
             if not output.path.parent.is_dir():  # a viewer never makes folders
                 raise FileNotFoundError(f"folder {output.path.parent} does not exist")
             rec.save(str(output.begin()))
             viewer._output = output
         elif spec.mode == "connect":
-            host, port = _connect_target(spec.target)
+            host, port = _connect_target(spec.target or DEFAULT_URL)
             if not port_open(host, port):
                 raise RuntimeError(f"no viewer is listening at {spec.target} (start one with `rerun`)")
             url = spec.target
@@ -381,7 +394,7 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
     return viewer
 
 
-def _blueprint_timeline(blueprint) -> str | None:
+def _blueprint_timeline(blueprint: rrb.Blueprint | None) -> str | None:
     """The timeline a blueprint's time panel selects, if it says (``rrb.TimePanel(timeline=...)``)."""
     timeline = getattr(getattr(blueprint, "time_panel", None), "timeline", None)
     return timeline if isinstance(timeline, str) else None

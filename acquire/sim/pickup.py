@@ -28,9 +28,11 @@ with the signal are the truth an importer must recover.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from crankpress.recording.blocks import TruthKinematics
 
@@ -122,7 +124,8 @@ def _angle_at(theta, t, om_deg_s, ts):
     return theta[i] + s * h, h / df
 
 
-def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *, theta0_deg: float = 0.0):
+def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *,
+                    theta0_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-form kinematics of a linear speed ramp on a 1 deg grid.
 
     Returns ``(theta_deg, t_s, omega_rad_s)``: ``omega(t) = w0 + a t``, the angle its integral.
@@ -136,7 +139,8 @@ def ramp_kinematics(rpm0: float, rpm1: float, duration_s: float, *, theta0_deg: 
     return theta, t, np.radians(w0 + a * t)
 
 
-def pickup_from_truth(truth_blocks, cfg: PickupConfig, sample_rate_hz: float) -> PickupSignal:
+def pickup_from_truth(truth_blocks: Iterable[TruthKinematics], cfg: PickupConfig,
+                      sample_rate_hz: float) -> PickupSignal:
     """:func:`pickup_signal` on the truth kinematics blocks of a test bed run."""
     blocks = [b for b in truth_blocks if isinstance(b, TruthKinematics)]
     if not blocks:
@@ -147,7 +151,8 @@ def pickup_from_truth(truth_blocks, cfg: PickupConfig, sample_rate_hz: float) ->
     return pickup_signal(theta, t, om, cfg, sample_rate_hz)
 
 
-def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray, rev0: int):
+def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray,
+                  rev0: int) -> tuple[np.ndarray, np.ndarray]:
     """Angle offset (in pitches) and height of the teeth ``k`` (0 where missing)."""
     n = cfg.teeth - cfg.missing
     pos = np.mod(k, cfg.teeth)
@@ -161,7 +166,8 @@ def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray, rev0:
     return shift, height
 
 
-def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz: float) -> PickupSignal:
+def pickup_signal(theta_deg: np.ndarray, t_s: np.ndarray, omega_rad_s: np.ndarray, cfg: PickupConfig,
+                  sample_rate_hz: float) -> PickupSignal:
     """The sampled pickup voltage over the span of the kinematics.
 
     Parameters
@@ -188,7 +194,8 @@ def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz
     k_hi = math.ceil((theta[-1] - cfg.first_tooth_deg) / pitch) + 2
     rev0 = math.floor(k_lo / cfg.teeth)
     n_revs = math.floor(k_hi / cfg.teeth) - rev0 + 1
-    gap_ratio = rng.uniform(*cfg.gap_ratio_range, n_revs)
+    gap_lo, gap_hi = cfg.gap_ratio_range
+    gap_ratio = rng.uniform(gap_lo, gap_hi, n_revs)
     j0, j1 = math.ceil(t[0] * fs), math.floor(t[-1] * fs)
     ts = np.arange(j0, j1 + 1) / fs
     ang, w = _angle_at(theta, t, om, ts)
@@ -229,7 +236,7 @@ def pickup_signal(theta_deg, t_s, omega_rad_s, cfg: PickupConfig, sample_rate_hz
                         gap_ratio=gap_ratio)
 
 
-def adc_codes(volts, range_v: float = 10.0) -> tuple[np.ndarray, float]:
+def adc_codes(volts: ArrayLike, range_v: float = 10.0) -> tuple[np.ndarray, float]:
     """int16 codes of a +-``range_v`` 16-bit ADC and its volts per code (clipped at full scale)."""
     step = range_v / 32768.0
     return np.clip(np.round(np.asarray(volts) / step), -32768, 32767).astype(np.int16), step
