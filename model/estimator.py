@@ -51,11 +51,90 @@ Example
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Estimator", "CyclePosition", "estimator_kinds"]
+__all__ = ["Estimator", "CyclePosition", "EstimatorKind", "estimator_kinds", "label_of", "by_label", "key_of"]
+
+
+class EstimatorKind(Enum):
+    """Identity of every estimator of the model stage.
+
+    ``value`` is the registered class's :attr:`Estimator.kind` (``"ragd"``, ...), as the model
+    files store it under ``kind``; :attr:`label` is how tables, and the keys of the files
+    written so far (model bundles, results JSON), name it; :attr:`cli` is its spelling on
+    the command line (``train --prior lagged``). A plain :class:`~enum.Enum`, not a ``str``
+    one, so that a key written to a file without :func:`label_of` fails loudly.
+
+    >>> EstimatorKind.LAGGED_INVERSE.label, EstimatorKind.LAGGED_INVERSE.cli
+    ('lagged inverse', 'lagged')
+    >>> EstimatorKind.from_cli("lagged") is EstimatorKind.from_label("lagged inverse")
+    True
+    """
+
+    RAGD = "ragd"
+    TEACHER_FORCED = "teacher_forced"
+    PHYSICAL_INVERSE = "physical_inverse"
+    AVERAGE_CYCLE = "average_cycle"
+    INVERSE_MODEL = "inverse_model"
+    LAGGED_INVERSE = "lagged_inverse"
+
+    @property
+    def label(self) -> str:
+        """Name in tables and in the keys of files (``"teacher forced"``)."""
+        return _LABELS[self]
+
+    @property
+    def cli(self) -> str:
+        """Spelling on the command line (``"lagged"`` for the lagged inverse, else its value)."""
+        return _CLI.get(self, self.value)
+
+    @property
+    def estimator_class(self) -> type:
+        """The registered class (:func:`estimator_kinds`)."""
+        return estimator_kinds()[self.value]
+
+    @classmethod
+    def from_label(cls, text: str) -> EstimatorKind:
+        """The kind whose :attr:`label` is ``text``; ValueError naming the labels otherwise."""
+        for k in cls:
+            if k.label == text:
+                return k
+        raise ValueError(f"unknown estimator {text!r}; known: {', '.join(k.label for k in cls)}")
+
+    @classmethod
+    def from_cli(cls, text: str) -> EstimatorKind:
+        """The kind whose :attr:`cli` spelling is ``text``; ValueError naming the spellings otherwise."""
+        for k in cls:
+            if k.cli == text:
+                return k
+        raise ValueError(f"unknown estimator {text!r}; choose from {', '.join(k.cli for k in cls)}")
+
+
+_LABELS = {EstimatorKind.RAGD: "RAGD", EstimatorKind.TEACHER_FORCED: "teacher forced",
+           EstimatorKind.PHYSICAL_INVERSE: "physical inverse", EstimatorKind.AVERAGE_CYCLE: "average cycle",
+           EstimatorKind.INVERSE_MODEL: "inverse model", EstimatorKind.LAGGED_INVERSE: "lagged inverse"}
+_CLI = {EstimatorKind.LAGGED_INVERSE: "lagged"}
+
+
+def label_of(key) -> str:
+    """How a bundle's key is written: an :class:`EstimatorKind`'s label, any other name as it is."""
+    return key.label if isinstance(key, EstimatorKind) else str(key)
+
+
+def by_label(per_method: dict) -> dict:
+    """``per_method`` (EstimatorKind or name -> value) keyed by labels, in the same order (for files)."""
+    return {label_of(k): v for k, v in per_method.items()}
+
+
+def key_of(name: str):
+    """Inverse of :func:`label_of`: the :class:`EstimatorKind` labelled ``name``, else ``name`` itself."""
+    try:
+        return EstimatorKind.from_label(name)
+    except ValueError:
+        return name
 
 
 @runtime_checkable

@@ -296,15 +296,18 @@ def format_table(summaries: dict, fmt: str = "markdown") -> str:
     Parameters
     ----------
     summaries : dict
-        Method name -> output of :func:`summarise`.
+        :class:`~crankpress.model.estimator.EstimatorKind` (or a name) -> output of
+        :func:`summarise`; rows are named by the kinds' labels.
     fmt : {"markdown", "text"}
     """
+    from .estimator import label_of
+
     if fmt not in ("markdown", "text"):
         raise ValueError(f"fmt must be 'markdown' or 'text', got {fmt!r}")
     head = ["method"] + [c[0] for c in _COLUMNS]
     rows = []
     for name, s in summaries.items():
-        cells = [str(name)]
+        cells = [label_of(name)]
         for _, key, sub in _COLUMNS:
             v = s.get(key, np.nan) if sub is None else s.get(key, {}).get(sub, np.nan)
             cells.append(f"{v:.3f}" if key == "pmax_corr" else f"{v:.2f}")

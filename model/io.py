@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 from crankpress.recording.output import atomic_outputs
 
@@ -266,24 +267,22 @@ def load_model(path) -> NarxModel:
 class Slot:
     """Where one estimator of a bundle is stored.
 
-    ``kind``: its :attr:`~crankpress.model.estimator.Estimator.kind`; ``suffix``: file
-    ``STEM<suffix>.json``; ``key``: ``None`` if the estimator's document is that file,
-    else its entry in that file; ``field``: store only this entry of the document.
+    ``suffix``: file ``STEM<suffix>.json``; ``key``: ``None`` if the estimator's document is
+    that file, else its entry in that file; ``field``: store only this entry of the document.
     """
 
-    kind: str
     suffix: str
     key: str | None = None
     field: str | None = None
 
 
-#: Storage of the estimators of a bundle, by name (the layout of every bundle written so
-#: far). "RAGD" is required, and its document is the bundle's main file ``STEM.json``.
+#: Storage of the estimators of a bundle, by kind (the layout of every bundle written so
+#: far). RAGD is required, and its document is the bundle's main file ``STEM.json``.
 BUNDLE_LAYOUT = {
-    "RAGD": Slot("ragd", ""),
-    "teacher forced": Slot("teacher_forced", ".teacher_forced"),
-    "physical inverse": Slot("physical_inverse", ".baselines", "physical_inverse"),
-    "average cycle": Slot("average_cycle", ".baselines", "average_cycle_bar", "mean_cycle_bar"),
+    EstimatorKind.RAGD: Slot(""),
+    EstimatorKind.TEACHER_FORCED: Slot(".teacher_forced"),
+    EstimatorKind.PHYSICAL_INVERSE: Slot(".baselines", "physical_inverse"),
+    EstimatorKind.AVERAGE_CYCLE: Slot(".baselines", "average_cycle_bar", "mean_cycle_bar"),
 }
 #: File of the shared entries; it also holds ``inputs`` and the documents of estimators
 #: that have no slot, under ``estimators`` (name -> ``{"kind": ..., **to_dict()}``).
@@ -321,7 +320,8 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
     stem : str or Path
         ``STEM`` (a ``.json`` suffix is dropped).
     estimators : dict
-        Name -> estimator (``to_dict()`` and ``kind``); must hold ``"RAGD"``.
+        :class:`~crankpress.model.estimator.EstimatorKind` (or another name) -> estimator
+        (``to_dict()`` and ``kind``); must hold RAGD. Written under the kinds' labels.
     inputs : sequence of str
         Input short names (``alpha``, ``omega``, ...).
     curves : dict
@@ -330,8 +330,9 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
         Written into every estimator file of its own.
     """
     stem = _stem(stem)
-    if "RAGD" not in estimators or estimators["RAGD"].kind != BUNDLE_LAYOUT["RAGD"].kind:
-        raise ValueError("a bundle needs its 'RAGD' estimator (the main file)")
+    ragd = EstimatorKind.RAGD
+    if ragd not in estimators or estimators[ragd].kind != ragd.value:
+        raise ValueError(f"a bundle needs its {ragd.label!r} estimator (the main file)")
     shared = {"inputs": list(inputs)}
     shared.update({s.key: None for s in BUNDLE_LAYOUT.values() if s.suffix == BASELINES_SUFFIX})
     extra = {}
@@ -339,12 +340,12 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
     files: dict = {}
     for name, est in estimators.items():
         slot = BUNDLE_LAYOUT.get(name)
-        if slot is None or slot.kind != est.kind:
-            extra[name] = {"kind": est.kind, **_plain(est.to_dict())}
+        if slot is None or name.value != est.kind:
+            extra[label_of(name)] = {"kind": est.kind, **_plain(est.to_dict())}
         elif slot.key is None:
             path, more = _document_files(_with(stem, slot.suffix), {**est.to_dict(), "provenance": _plain(provenance)})
             files.update(more)
-            main = path if name == "RAGD" else main
+            main = path if name is ragd else main
         else:
             doc = est.to_dict()
             shared[slot.key] = _plain(doc[slot.field] if slot.field else doc)
@@ -377,7 +378,8 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
     Returns
     -------
     estimators : dict
-        Name -> estimator, in :data:`BUNDLE_LAYOUT` order, then the others.
+        :class:`~crankpress.model.estimator.EstimatorKind` (a name that is no kind's label:
+        that name) -> estimator, in :data:`BUNDLE_LAYOUT` order, then the others.
     inputs : tuple or None
         ``None`` if the files do not say.
     curves, provenance : dict
@@ -404,17 +406,17 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
     for name, slot in BUNDLE_LAYOUT.items():
         if slot.key is None:
             file = _with(stem, slot.suffix + ".json")
-            if name != "RAGD" and not file.exists():
+            if name is not EstimatorKind.RAGD and not file.exists():
                 continue
             doc = read_document(file)
-            if name == "RAGD":
+            if name is EstimatorKind.RAGD:
                 provenance = doc.get("provenance") or {}
             doc.setdefault("provenance", {})
-            estimators[name] = _estimator(kinds[slot.kind], doc, file, name)
+            estimators[name] = _estimator(kinds[name.value], doc, file, name.label)
         elif shared.get(slot.key):
             value = shared[slot.key]
-            estimators[name] = _estimator(kinds[slot.kind], {slot.field: value} if slot.field else value,
-                                          base_path, name)
+            estimators[name] = _estimator(kinds[name.value], {slot.field: value} if slot.field else value,
+                                          base_path, name.label)
     others = shared.get("estimators") or {}
     if not isinstance(others, dict):
         raise ModelFileError(f"{base_path}: estimators is a {type(others).__name__}, expected a JSON object")
@@ -422,8 +424,10 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
         if not isinstance(doc, dict) or doc.get("kind") not in kinds:
             raise ModelFileError(f"{base_path}: estimator {name!r} is of unknown kind "
                                  f"{doc.get('kind') if isinstance(doc, dict) else doc!r}")
-        estimators[name] = _estimator(kinds[doc["kind"]], {k: v for k, v in doc.items() if k != "kind"},
-                                      base_path, name)
+        key = key_of(name)  # a kind's label names that kind (if the estimator is of it)
+        key = key if isinstance(key, EstimatorKind) and key.value == doc["kind"] else name
+        estimators[key] = _estimator(kinds[doc["kind"]], {k: v for k, v in doc.items() if k != "kind"},
+                                     base_path, name)
     curves_path = _with(stem, CURVES_SUFFIX + ".json")
     try:
         curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
+from .estimator import EstimatorKind, label_of
 from .evaluate import cycle_errors, summarise
 from .io import load_bundle_files, save_bundle_files
 from .narx import NarxConfig, Scaling
@@ -34,10 +35,28 @@ INPUTS = {
     "phase_sin": ("firing_phase_sin", "firing_phase_sin"),
     "phase_cos": ("firing_phase_cos", "firing_phase_cos"),
 }
-METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model", "lagged inverse")
-#: Priors RAGD can learn on (``train --prior``): name -> what it is.
-PRIORS = {"none": "the network alone (the paper's model)",
-          "lagged": "a linear inverse with lagged accelerations (LaggedInverse); the network learns its residual"}
+#: Every estimator, in table order.
+METHODS = (EstimatorKind.RAGD, EstimatorKind.TEACHER_FORCED, EstimatorKind.PHYSICAL_INVERSE,
+           EstimatorKind.AVERAGE_CYCLE, EstimatorKind.INVERSE_MODEL, EstimatorKind.LAGGED_INVERSE)
+#: Priors RAGD can learn on (``train --prior``): the estimator (None: no prior) -> what it is.
+PRIORS = {None: "the network alone (the paper's model)",
+          EstimatorKind.LAGGED_INVERSE: "a linear inverse with lagged accelerations (LaggedInverse); the network "
+                                        "learns its residual"}
+#: How ``--prior`` and the study's settings spell "no prior".
+NO_PRIOR = "none"
+
+
+def prior_cli(prior: EstimatorKind | None) -> str:
+    """The command-line spelling of a prior (``"none"``, ``"lagged"``)."""
+    return NO_PRIOR if prior is None else prior.cli
+
+
+def parse_prior(text: str) -> EstimatorKind | None:
+    """The prior spelled ``text`` on the command line (a :func:`prior_cli` spelling); None for "none"."""
+    spellings = {prior_cli(p): p for p in PRIORS}
+    if text not in spellings:
+        raise ValueError(f"unknown prior {text!r}; choose from {', '.join(spellings)}")
+    return spellings[text]
 
 
 def input_arrays(cs, names) -> np.ndarray:
@@ -85,13 +104,15 @@ class Bundle:
     Attributes
     ----------
     estimators : dict
-        Method name (as printed in the tables, :data:`METHODS`) -> estimator, in table
-        order; ``"RAGD"`` is the model itself, the others are baselines.
+        :class:`~crankpress.model.estimator.EstimatorKind` (:data:`METHODS`) -> estimator, in
+        table order; RAGD is the model itself, the others are baselines. A bundle file may
+        hold estimators under other names too; they keep their name as key.
     inputs : tuple of str
         Input short names (keys of :data:`INPUTS`).
     curves : dict
-        Per-epoch curves of each epoch-wise trainer (method name -> curves) and its chosen
-        epoch (``"<kind>_best_epoch"``, e.g. ``ragd_best_epoch``).
+        Plain data as in the file: per-epoch curves of each epoch-wise trainer (its label
+        -> curves; :meth:`curves_of`) and its chosen epoch (``"<kind>_best_epoch"``, e.g.
+        ``ragd_best_epoch``).
     provenance : dict
         Plain data: recording, split, inputs.
     """
@@ -104,7 +125,16 @@ class Bundle:
     @property
     def model(self):
         """The RAGD network (:class:`crankpress.model.narx.NarxModel`)."""
-        return self.estimators["RAGD"].model
+        return self.estimators[EstimatorKind.RAGD].model
+
+    def curves_of(self, kind: EstimatorKind = EstimatorKind.RAGD) -> dict:
+        """Per-epoch training curves of an epoch-wise trainer (``train_rmse_bar``, ``val_rmse_bar``, ...)."""
+        return self.curves[kind.label]
+
+    @property
+    def best_epoch(self) -> int | None:
+        """RAGD's chosen epoch (None for a bundle without curves)."""
+        return self.curves.get(f"{EstimatorKind.RAGD.value}_best_epoch")
 
 
 def _kinematic_columns(inputs) -> dict:
@@ -114,21 +144,21 @@ def _kinematic_columns(inputs) -> dict:
     return {"omega_index": omega[0] if omega else None, "alpha_index": alpha[0] if alpha else None}
 
 
-def make_prior(name: str, inputs, step_deg: float):
-    """The untrained prior ``name`` (a key of :data:`PRIORS`) on ``inputs``; None for "none"."""
-    if name not in PRIORS:
-        raise ValueError(f"unknown prior {name!r}; choose from {', '.join(PRIORS)}")
-    if name == "none":
+def make_prior(prior: EstimatorKind | None, inputs, step_deg: float):
+    """The untrained prior ``prior`` (a key of :data:`PRIORS`) on ``inputs``; None for None."""
+    if prior not in PRIORS:
+        raise ValueError(f"unknown prior {prior!r}; choose from {', '.join(map(prior_cli, PRIORS))}")
+    if prior is None:
         return None
     cols = _kinematic_columns(inputs)
     if cols["omega_index"] is None and cols["alpha_index"] is None:
-        raise ValueError(f"the {name} prior needs omega or alpha among the inputs, got {', '.join(inputs)}")
-    return LaggedInverse(**cols, step_deg=step_deg)
+        raise ValueError(f"the {prior.cli} prior needs omega or alpha among the inputs, got {', '.join(inputs)}")
+    return prior.estimator_class(**cols, step_deg=step_deg)
 
 
 def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
                        baselines: bool = True, scaling: Scaling | None = None, geometry=None,
-                       prior: str = "none") -> dict:
+                       prior: EstimatorKind | None = None) -> dict:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     RAGD on the prior ``prior`` (:data:`PRIORS`). Teacher forcing (same network and
@@ -138,31 +168,33 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
     so that tables show what the network adds to it) on the speed and acceleration among
     the inputs, unless ``baselines`` is false.
     """
-    est = {"RAGD": RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg))}
+    K = EstimatorKind
+    est = {K.RAGD: RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg))}
     if baselines:
-        est["teacher forced"] = TeacherForced(narx, ragd, scaling)
+        est[K.TEACHER_FORCED] = TeacherForced(narx, ragd, scaling)
         alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
         if alpha:
-            est["physical inverse"] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
+            est[K.PHYSICAL_INVERSE] = PhysicalInverse(geometry=geometry, input_index=alpha[0],
                                                       theta0_deg=theta0_deg, step_deg=step_deg)
-    est["average cycle"] = AverageCycle()
+    est[K.AVERAGE_CYCLE] = AverageCycle()
     if baselines:
-        est["inverse model"] = InverseModel(**_kinematic_columns(inputs), step_deg=step_deg)
-        est["lagged inverse"] = LaggedInverse(**_kinematic_columns(inputs), step_deg=step_deg)
+        est[K.INVERSE_MODEL] = InverseModel(**_kinematic_columns(inputs), step_deg=step_deg)
+        est[K.LAGGED_INVERSE] = LaggedInverse(**_kinematic_columns(inputs), step_deg=step_deg)
     return est
 
 
 def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, narx: NarxConfig | None = None,
                  ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None,
-                 scaling: Scaling | None = None, estimators: dict | None = None, prior: str = "none") -> Bundle:
+                 scaling: Scaling | None = None, estimators: dict | None = None,
+                 prior: EstimatorKind | None = None) -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
     ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
     input and of the target over the training cycles); the same for RAGD and teacher forced.
-    ``estimators``: name -> untrained estimator, to train instead of
+    ``estimators``: EstimatorKind (or a name) -> untrained estimator, to train instead of
     :func:`default_estimators` (which ``narx``, ``ragd``, ``baselines`` and ``scaling``
     configure, with RAGD on ``prior``, a key of :data:`PRIORS`).
-    ``progress(method, epoch, train_rmse_bar, val_rmse_bar)``.
+    ``progress(label, epoch, train_rmse_bar, val_rmse_bar)``, ``label`` the method's label.
     """
     split = split or Split.sequential(len(cs))
     u = input_arrays(cs, inputs)
@@ -180,18 +212,209 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
     curves = {}
     for name, est in estimators.items():
+        label = label_of(name)
         est.fit(utr, dtr, uval, dval,
-                progress=(lambda e, t, v, name=name: progress(name, e, t, v)) if progress else None)
+                progress=(lambda e, t, v, label=label: progress(label, e, t, v)) if progress else None)
         if isinstance(est, RagdEstimator):
-            curves[name] = {k: v.tolist() for k, v in est.result.curves.items()}
+            curves[label] = {k: v.tolist() for k, v in est.result.curves.items()}
             curves[f"{est.kind}_best_epoch"] = est.result.best_epoch
     prov = dict(provenance or {})
-    ragd_prior = getattr(estimators.get("RAGD"), "prior", None)
-    prov.update({"inputs": list(inputs), "prior": ragd_prior.kind if ragd_prior is not None else "none",
+    ragd_prior = getattr(estimators.get(EstimatorKind.RAGD), "prior", None)
+    prov.update({"inputs": list(inputs), "prior": ragd_prior.kind if ragd_prior is not None else NO_PRIOR,
                  "train_cycles": [int(c) for c in cs.cycles[split.train]],
                  "val_cycles": [int(c) for c in cs.cycles[split.val]],
                  "test_cycles": [int(c) for c in cs.cycles[split.test]]})
     return Bundle(dict(estimators), tuple(inputs), curves, prov)
+
+
+#: ``TrainSettings.prior`` meaning: the lagged inverse with several recordings, no prior with one.
+AUTO_PRIOR = "auto"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """How :func:`train_recordings` trains: the network, RAGD and the split of every recording.
+
+    Each recording's cycles are split by :meth:`Split.sequential` (``train_cycles``,
+    ``val_cycles``, ``gap``); with several recordings the training cycles are presented in
+    interleaved blocks (:func:`crankpress.model.multi.multi_split`) and the networks are
+    scaled by :func:`crankpress.model.multi.grid_scaling` (``velocity_scale``). An epoch
+    presents ``block_cycles`` cycles (``schedule="rotate"``) or every training cycle
+    (``"repeat"``). ``prior``: an :class:`EstimatorKind` of :data:`PRIORS`, None (no prior)
+    or :data:`AUTO_PRIOR`. ``holdout``: index of a recording (of three or more) that is not
+    trained on; its first ``val_cycles`` cycles join the validation cycles.
+    """
+
+    inputs: tuple = ("alpha", "omega")
+    hidden: int = NarxConfig.n_hidden
+    input_delay: int = NarxConfig.input_delay
+    output_delay: int = NarxConfig.output_delay
+    epochs: int = RagdConfig.n_epochs
+    train_cycles: int = 100
+    val_cycles: int = 40
+    gap: int = 10
+    block_cycles: int = RagdConfig.cycles_per_epoch
+    schedule: str = RagdConfig.block_schedule
+    mu: float = RagdConfig.mu_v
+    alpha_rate: float = RagdConfig.alpha_v
+    seed: int = RagdConfig.seed
+    prior: EstimatorKind | None | str = AUTO_PRIOR
+    velocity_scale: str = "mean"
+    baselines: bool = True
+    holdout: int | None = None
+
+    def __post_init__(self):
+        bad = [n for n in self.inputs if n not in INPUTS]
+        if bad or not self.inputs:
+            raise ValueError(f"inputs must be some of {', '.join(INPUTS)}; got {', '.join(self.inputs) or 'none'}")
+        if self.prior != AUTO_PRIOR and self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {', '.join(map(prior_cli, PRIORS))} or {AUTO_PRIOR}, "
+                             f"got {self.prior!r}")
+        if self.gap < 0:
+            raise ValueError(f"gap must be >= 0 cycles, got {self.gap}")
+
+    def prior_for(self, n_recordings: int) -> EstimatorKind | None:
+        """The prior RAGD learns on with ``n_recordings`` recordings."""
+        if self.prior != AUTO_PRIOR:
+            return self.prior
+        return EstimatorKind.LAGGED_INVERSE if n_recordings > 1 else None
+
+
+@dataclass
+class Training:
+    """What :func:`train_recordings` returns (and hands to its ``announce`` before training).
+
+    Attributes
+    ----------
+    cycles : CycleSet
+        The cycles trained on (all recordings' cycles concatenated when there are several).
+    split : Split
+        Indices into ``cycles``.
+    sets : list of CycleSet
+        The recordings, in the order given.
+    parts : list of Split
+        Per recording, indices into its own CycleSet (``parts[i].test``: its unseen cycles).
+    names : list of str
+        How the recordings are named (file names for files).
+    prior : EstimatorKind or None
+        The prior RAGD learns on.
+    holdout : int or None
+        Index of the recording not trained on (validation and test only).
+    bundle : Bundle or None
+        The trained estimators (None until trained); its provenance names every recording
+        and its cycles.
+    """
+
+    cycles: object
+    split: Split
+    sets: list
+    parts: list
+    names: list
+    prior: EstimatorKind | None
+    holdout: int | None = None
+    bundle: Bundle | None = None
+
+
+def _same_engine(sets, names) -> None:
+    first = sets[0].engine.to_metadata()
+    for cs, name in zip(sets[1:], names[1:], strict=True):
+        if cs.engine.to_metadata() != first:
+            raise ValueError(f"{name}: its engine description differs from that of {names[0]}; one model is trained "
+                             "on one engine: give the same engine to every recording (--engine FILE)")
+
+
+def _recording_provenance(name: str, cs) -> dict:
+    return {"recording": name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
+            "test_point": cs.metadata.get("test_point", {})}
+
+
+def check_distinct(paths) -> None:
+    """ValueError when a recording file is among ``paths`` twice."""
+    if len({Path(p).resolve() for p in paths}) != len(paths):
+        raise ValueError(f"a recording is given twice ({', '.join(map(str, paths))}); give each operating point once")
+
+
+def train_recordings(recordings, settings: TrainSettings | None = None, *, names=None, progress=None,
+                     announce=None) -> Training:
+    """Train RAGD (and the baselines) on one or several processed recordings.
+
+    The one way to do it (``crankpress train``, the demo and the study call it).
+
+    Parameters
+    ----------
+    recordings : sequence of path or CycleSet
+        Processed recordings (``crankpress process``), each one operating point; paths are
+        read by :func:`crankpress.process.dataset.load_cycles`.
+    settings : TrainSettings
+    names : sequence of str, optional
+        What the errors and the provenance call each recording; default the file names of
+        paths, ``recording N`` for CycleSets.
+    progress : callable, optional
+        ``progress(label, epoch, train_rmse_bar, val_rmse_bar)``.
+    announce : callable, optional
+        ``announce(training)`` before training (``training.bundle`` None), e.g. to print the split.
+
+    Raises
+    ------
+    ValueError
+        No recording, one given twice, a holdout with fewer than three, recordings whose
+        engines or cycles (samples per cycle, angle step, cylinders) differ, or too few
+        cycles for the split; the message names the recording.
+    """
+    from ..process.dataset import load_cycles
+    from .multi import VALIDITY_KEY, grid_scaling, multi_split, validity_range
+
+    s = settings or TrainSettings()
+    recordings = list(recordings)
+    if not recordings:
+        raise ValueError("no recording to train on")
+    paths = [Path(r) if isinstance(r, (str, Path)) else None for r in recordings]
+    if names is None:
+        names = [p.name if p is not None else f"recording {i + 1}" for i, p in enumerate(paths)]
+    names = [str(n) for n in names]
+    where = [str(p) if p is not None else n for p, n in zip(paths, names, strict=True)]
+    check_distinct([p for p in paths if p is not None])
+    if s.holdout is not None and not (len(recordings) >= 3 and 0 <= s.holdout < len(recordings)):
+        raise ValueError(f"holdout {s.holdout}: needs three or more recordings (at least two to train on) and the "
+                         f"index of one of them, got {len(recordings)} recordings")
+    sets = [load_cycles(p) if p is not None else r for p, r in zip(paths, recordings, strict=True)]
+    prior = s.prior_for(len(sets))
+    if len(sets) == 1:  # one operating point: the single-recording protocol
+        cs = sets[0]
+        try:
+            split = Split.sequential(len(cs), s.train_cycles, s.val_cycles, s.gap)
+        except ValueError as exc:
+            raise ValueError(f"{where[0]}: {exc}") from None
+        parts, scaling = [split], None
+        prov = _recording_provenance(names[0], cs)
+    else:
+        _same_engine(sets, where)
+        ms = multi_split(sets, n_train=s.train_cycles, n_val=s.val_cycles, gap=s.gap, block_cycles=s.block_cycles,
+                         holdout=s.holdout, names=where)
+        cs, split, parts = ms.cycles, ms.split, ms.parts
+        scaling = grid_scaling(input_arrays(cs, s.inputs)[split.train], cs.merged_bar[split.train], s.inputs,
+                               s.velocity_scale)
+        recs = [{**_recording_provenance(n, c), "role": "holdout" if i == s.holdout else "train",
+                 **{f"{k}_cycles": [int(x) for x in c.cycles[getattr(part, k)]] for k in ("train", "val", "test")}}
+                for i, (n, c, part) in enumerate(zip(names, sets, parts, strict=True))]
+        prov = {"recording": ", ".join(names), "recordings": recs,
+                "holdout_point": None if s.holdout is None else names[s.holdout]}
+    prov[VALIDITY_KEY] = validity_range(sets, [p.train for p in parts], sets[0].engine)
+    out = Training(cs, split, sets, parts, names, prior, s.holdout)
+    if announce is not None:
+        announce(out)
+    narx = NarxConfig(n_inputs=len(s.inputs), input_delay=s.input_delay, output_delay=s.output_delay,
+                      n_hidden=s.hidden, input_names=tuple(INPUTS[n][1] for n in s.inputs))
+    ragd = RagdConfig(n_epochs=s.epochs, cycles_per_epoch=len(split.train) if s.schedule == "repeat"
+                      else s.block_cycles, block_schedule=s.schedule, mu_v=s.mu, mu_w=s.mu, alpha_v=s.alpha_rate,
+                      alpha_w=s.alpha_rate, seed=s.seed, theta0_deg=cycle_theta0_deg(cs))
+    bundle = train_bundle(cs, s.inputs, split, narx=narx, ragd=ragd, baselines=s.baselines, progress=progress,
+                          provenance=prov, scaling=scaling, prior=prior)
+    if len(sets) > 1:  # the per-recording cycle lists are in "recordings"
+        for k in ("train_cycles", "val_cycles", "test_cycles"):
+            bundle.provenance.pop(k)
+    out.bundle = bundle
+    return out
 
 
 def predictions(bundle: Bundle, cs) -> dict:
@@ -201,7 +424,7 @@ def predictions(bundle: Bundle, cs) -> dict:
 
 
 def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
-    """Summaries (method -> :func:`summarise` dict) and per-cycle errors on cycles ``index``.
+    """Summaries (EstimatorKind -> :func:`summarise` dict) and per-cycle errors on cycles ``index``.
 
     The closed-loop prediction runs over the whole CycleSet (the network's state flows
     from cycle to cycle as on a live engine); only the cycles at ``index`` are scored.
@@ -231,6 +454,6 @@ def load_bundle(path) -> Bundle:
     bundle written so far."""
     estimators, inputs, curves, provenance = load_bundle_files(path)
     if inputs is None:
-        names = estimators["RAGD"].model.config.input_names
+        names = estimators[EstimatorKind.RAGD].model.config.input_names
         inputs = tuple(k for k, v in INPUTS.items() if v[1] in names)
     return Bundle(estimators, inputs, curves, provenance)

@@ -23,6 +23,12 @@ def _inputs(text: str) -> tuple:
     return names
 
 
+def _prior_choices() -> tuple:
+    from ..model.workflow import AUTO_PRIOR, PRIORS, prior_cli
+
+    return (AUTO_PRIOR, *map(prior_cli, PRIORS))
+
+
 def _default(func, name: str):
     """Default of the keyword ``name`` of ``func``, so a CLI default cannot drift from the code."""
     return inspect.signature(func).parameters[name].default
@@ -91,7 +97,7 @@ def add_train(sub) -> None:
     p.add_argument("--mu", type=float, default=RagdConfig.mu_v,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
-    p.add_argument("--prior", choices=("auto", "none", "lagged"), default="auto",
+    p.add_argument("--prior", choices=_prior_choices(), default="auto",
                    help="what the network learns on: none (the network alone, the paper's model), lagged (a "
                         "linear inverse with accelerations 2-90 deg earlier is fitted first and the network "
                         "learns its residual; far better across operating points, docs/model.md) or auto "
@@ -134,90 +140,65 @@ def _holdout_index(args, files) -> int | None:
     return same[0]
 
 
-def _same_engine(sets, files) -> None:
-    first = sets[0].engine.to_metadata()
-    for cs, f in zip(sets[1:], files[1:], strict=True):
-        if cs.engine.to_metadata() != first:
-            raise ValueError(f"{f}: its engine description differs from that of {files[0]}; one model is trained on "
-                             "one engine: give the same engine to every recording (--engine FILE)")
+def train_settings(args):
+    """The :class:`~crankpress.model.workflow.TrainSettings` of ``crankpress train``'s options."""
+    from ..model.workflow import AUTO_PRIOR, TrainSettings, parse_prior
 
-
-def _recording_provenance(path, cs) -> dict:
-    return {"recording": path.name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
-            "test_point": cs.metadata.get("test_point", {})}
+    return TrainSettings(inputs=args.inputs, hidden=args.hidden, input_delay=args.input_delay,
+                         output_delay=args.output_delay, epochs=args.epochs, train_cycles=args.train_cycles,
+                         val_cycles=args.val_cycles, gap=args.gap, block_cycles=args.block_cycles,
+                         schedule=args.schedule, mu=args.mu, seed=args.seed,
+                         prior=AUTO_PRIOR if args.prior == AUTO_PRIOR else parse_prior(args.prior),
+                         baselines=not args.no_baselines, holdout=_holdout_index(args, list(args.files)))
 
 
 def run_train(args) -> int:
     from ..model.io import bundle_paths
-    from ..model.multi import VALIDITY_KEY, evaluate_points, multi_split, validity_range
-    from ..model.narx import NarxConfig
-    from ..model.ragd import RagdConfig
-    from ..model.workflow import INPUTS, PRIORS, Split, cycle_theta0_deg, save_bundle, train_bundle
+    from ..model.multi import VALIDITY_KEY, evaluate_points
+    from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
     from ..process.dataset import load_cycles
     from ..recording.output import check_output
 
     files = list(args.files)
-    if len({f.resolve() for f in files}) != len(files):
-        raise ValueError(f"a recording is given twice ({', '.join(map(str, files))}); give each operating point once")
-    holdout = _holdout_index(args, files)
+    check_distinct(files)
+    settings = train_settings(args)
     for path in bundle_paths(args.output):
         try:
             check_output(path, inputs=tuple(files), what="a model")
         except FileExistsError:
             raise FileExistsError(f"{path} exists; choose another -o stem") from None
     sets = [cycles_with_engine(args, load_cycles(f)) for f in files]
-    narx = NarxConfig(n_inputs=len(args.inputs), input_delay=args.input_delay, output_delay=args.output_delay,
-                      n_hidden=args.hidden, input_names=tuple(INPUTS[n][1] for n in args.inputs))
-    if len(files) == 1:  # one operating point: the single-recording protocol, unchanged
-        cs, path_in = sets[0], files[0]
-        split = Split.sequential(len(cs), args.train_cycles, args.val_cycles, args.gap)
-        parts, scaling = [split], None
-        block = args.train_cycles if args.schedule == "repeat" else args.block_cycles
-        prov = _recording_provenance(path_in, cs)
-        print(f"{path_in}: {len(cs)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
-              f"testing on {len(split.test)} unseen cycles; inputs {', '.join(args.inputs)}")
-    else:
-        from ..model.multi import grid_scaling
-        from ..model.workflow import input_arrays
 
-        _same_engine(sets, files)
-        ms = multi_split(sets, n_train=args.train_cycles, n_val=args.val_cycles, gap=args.gap,
-                         block_cycles=args.block_cycles, holdout=holdout, names=[str(f) for f in files])
-        cs, split, parts = ms.cycles, ms.split, ms.parts
-        scaling = grid_scaling(input_arrays(cs, args.inputs)[split.train], cs.merged_bar[split.train], args.inputs)
-        block = len(split.train) if args.schedule == "repeat" else args.block_cycles
-        recs = []
-        for i, (f, c, part) in enumerate(zip(files, sets, parts, strict=True)):
-            recs.append({**_recording_provenance(f, c), "role": "holdout" if i == holdout else "train",
-                         **{f"{k}_cycles": [int(n) for n in c.cycles[getattr(part, k)]]
-                            for k in ("train", "val", "test")}})
-            role = "held out: validation" if i == holdout else f"training on {len(part.train)}, validating on"
-            print(f"{f} ({test_point_text(c)}): {len(c)} cycles; {role} {len(part.val)}, "
-                  f"testing on {len(part.test)} unseen cycles")
-        prov = {"recording": ", ".join(f.name for f in files), "recordings": recs,
-                "holdout_point": None if holdout is None else files[holdout].name}
-        print(f"{len(files)} operating points: training on {len(split.train)} cycles in interleaved blocks, "
-              f"validating on {len(split.val)}; inputs {', '.join(args.inputs)}; velocity scaled by the mean speed")
-    ragd = RagdConfig(n_epochs=args.epochs, cycles_per_epoch=block, block_schedule=args.schedule,
-                      mu_v=args.mu, mu_w=args.mu, seed=args.seed, theta0_deg=cycle_theta0_deg(cs))
-    prov[VALIDITY_KEY] = validity_range(sets, [p.train for p in parts], sets[0].engine)
-    prior = args.prior if args.prior != "auto" else ("lagged" if len(files) > 1 else "none")
-    if prior != "none":
-        print(f"RAGD learns on a prior: {PRIORS[prior]}")
-    bundle = train_bundle(cs, args.inputs, split, narx=narx, ragd=ragd, baselines=not args.no_baselines,
-                          progress=_progress_bar(args.epochs, args.quiet), provenance=prov, scaling=scaling,
-                          prior=prior)
-    if len(files) > 1:  # the per-recording cycle lists are in "recordings"
-        for k in ("train_cycles", "val_cycles", "test_cycles"):
-            bundle.provenance.pop(k)
-    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=False)
-    show_training(args, bundle, sets[0], parts[0].test, path.stem)
-    print(f"\nwrote {path} (best epoch {bundle.curves['ragd_best_epoch']} of {args.epochs}); "
-          f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
-    per_point, pooled = evaluate_points(bundle, sets, [p.test for p in parts])
-    print_point_tables(files, sets, [len(p.test) for p in parts], "unseen", per_point, pooled, "text")
+    def announce(t):
+        print_split(files, t, args.inputs)
+        if t.prior is not None:
+            print(f"RAGD learns on a prior: {PRIORS[t.prior]}")
+
+    t = train_recordings(sets, settings, names=[f.name for f in files], progress=_progress_bar(args.epochs, args.quiet),
+                         announce=announce)
+    path = save_bundle(args.output, t.bundle, sources=tuple(files), overwrite=False)
+    show_training(args, t.bundle, sets[0], t.parts[0].test, path.stem)
+    print(f"\nwrote {path} (best epoch {t.bundle.best_epoch} of {args.epochs}); "
+          f"{validity_text(t.bundle.provenance[VALIDITY_KEY])}")
+    per_point, pooled = evaluate_points(t.bundle, sets, [p.test for p in t.parts])
+    print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text")
     print(PAPER_NOTE)
     return 0
+
+
+def print_split(files, t, inputs) -> None:
+    """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
+    if len(files) == 1:
+        split = t.split
+        print(f"{files[0]}: {len(t.cycles)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
+              f"testing on {len(split.test)} unseen cycles; inputs {', '.join(inputs)}")
+        return
+    for i, (f, c, part) in enumerate(zip(files, t.sets, t.parts, strict=True)):
+        role = "held out: validation" if i == t.holdout else f"training on {len(part.train)}, validating on"
+        print(f"{f} ({test_point_text(c)}): {len(c)} cycles; {role} {len(part.val)}, "
+              f"testing on {len(part.test)} unseen cycles")
+    print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
+          f"validating on {len(t.split.val)}; inputs {', '.join(inputs)}; velocity scaled by the mean speed")
 
 
 def validity_text(validity) -> str:
@@ -287,10 +268,10 @@ def show_training(args, bundle, cs, index, name: str) -> None:
     from ..model.predict import reconstruction_arrays
     from ..viz.log_model import log_reconstruction, log_training
 
-    curves = bundle.curves["RAGD"]
+    curves = bundle.curves_of()
     epochs = np.arange(1, len(curves["val_rmse_bar"]) + 1)
     viewer.call(log_training, epochs, np.square(curves["train_rmse_bar"]), np.square(curves["val_rmse_bar"]),
-                bundle.curves["ragd_best_epoch"])
+                bundle.best_epoch)
     viewer.call(log_reconstruction, **reconstruction_arrays(bundle, cs, index=index))
     viewer.close()
 
