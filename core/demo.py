@@ -150,9 +150,9 @@ def run_demo(args) -> int:
 
     from .acquire.sim.testbed import SimTestBed
     from .cli.model import _progress_bar
+    from .model.estimator import by_label
     from .model.evaluate import format_table
-    from .model.ragd import RagdConfig
-    from .model.workflow import Split, cycle_theta0_deg, evaluate, load_bundle, save_bundle, train_bundle
+    from .model.workflow import Split, TrainSettings, evaluate, load_bundle, save_bundle, train_recordings
     from .process.calibration import EncoderCalibration, calibrate_recording
     from .process.dataset import load_cycles
     from .study import GRID_DATA_SEED, StudySettings
@@ -215,22 +215,20 @@ def run_demo(args) -> int:
     print(f"== 4/{n_steps} train RAGD on velocity + acceleration at {points[0][0]:g} rpm {points[0][1]:g} Nm "
           f"({epochs} epochs)")
     train_cs = sets[0]
-    split = Split(np.arange(TRAIN_CYCLES), np.arange(TRAIN_CYCLES, TRAIN_CYCLES + VAL_CYCLES),
-                  np.arange(TEST_FROM, len(train_cs)))
+    settings = TrainSettings(inputs=("alpha", "omega"), epochs=epochs, seed=args.seed, train_cycles=TRAIN_CYCLES,
+                             val_cycles=VAL_CYCLES, gap=TEST_FROM - TRAIN_CYCLES - VAL_CYCLES,
+                             block_cycles=BLOCK_CYCLES, schedule="rotate", prior=None)
     model_path = out / f"model_va_{args.effort}.json"
     if model_path.exists():
         bundle = load_bundle(model_path)
+        split = Split.sequential(len(train_cs), settings.train_cycles, settings.val_cycles, settings.gap)
         print(f"  reusing {model_path} (delete it to train anew)")
     else:
-        ragd = RagdConfig(n_epochs=epochs, seed=args.seed, theta0_deg=cycle_theta0_deg(train_cs),
-                          cycles_per_epoch=BLOCK_CYCLES, block_schedule="rotate")
-        bundle = train_bundle(train_cs, ("alpha", "omega"), split, ragd=ragd,
-                              progress=_progress_bar(epochs, args.quiet),
-                              provenance={"recording": processed[0].name,
-                                          **{f"recording_{k}": v
-                                             for k, v in train_cs.metadata.get("provenance", {}).items()}})
+        t = train_recordings([train_cs], settings, names=[processed[0].name],
+                             progress=_progress_bar(epochs, args.quiet))
+        bundle, split = t.bundle, t.split
         save_bundle(model_path, bundle)
-        print(f"  best epoch {bundle.curves['ragd_best_epoch']} of {epochs}; wrote {model_path}")
+        print(f"  best epoch {bundle.best_epoch} of {epochs}; wrote {model_path}")
     print(f"  (trained on cycles 0-{TRAIN_CYCLES - 1} in blocks of {BLOCK_CYCLES}, epoch chosen on cycles "
           f"{TRAIN_CYCLES}-{TRAIN_CYCLES + VAL_CYCLES - 1}, scored from cycle {TEST_FROM} on)")
 
@@ -248,8 +246,8 @@ def run_demo(args) -> int:
         if (rpm, nm) in PAPER:
             print(f"  paper at this point: {PAPER[(rpm, nm)]}")
     results = {"effort": args.effort, "seed": args.seed, "epochs": epochs,
-               "best_epoch": bundle.curves.get("ragd_best_epoch"),
-               "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": summaries}
+               "best_epoch": bundle.best_epoch,
+               "points": [{"rpm": rpm, "nm": nm, "n_cycles": n, "summaries": by_label(summaries)}
                           for (rpm, nm), n, summaries in tables]}
     print("\npaper's target: Pmax within 4 %, angle of Pmax within +-2 deg; COV of Pmax here ~9 %, so the "
           "average cycle already scores ~7-8 % with no cycle-by-cycle information")
@@ -289,38 +287,32 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     import numpy as np
 
     from .cli.model import _progress_bar
+    from .model.estimator import EstimatorKind as K
+    from .model.estimator import by_label
     from .model.evaluate import format_table
-    from .model.multi import VALIDITY_KEY, validity_range
-    from .model.workflow import cycle_theta0_deg, evaluate, load_bundle, make_prior, save_bundle, train_bundle
-    from .study import GRID_DATA_SEED, MULTI, StudySettings, model_configs, multi_condition_data
+    from .model.workflow import NO_PRIOR, Split, evaluate, load_bundle, save_bundle, train_recordings
+    from .study import GRID_DATA_SEED, StudySettings, job_settings
 
     s = replace(StudySettings(), epochs=epochs)
+    settings = job_settings(s, "multi", args.seed)
     paths, sets = [p for p, _ in grid_data[:len(grid)]], [c for _, c in grid_data[:len(grid)]]
     test_path, test_cs = grid_data[len(grid)]
-    inputs = MULTI[2]
-    ms, scaling = multi_condition_data(sets, s, names=[p.name for p in paths])
     model_path = out / f"model_multi_{args.effort}.json"
-    want_prior = getattr(make_prior(s.grid_prior, inputs, 1.0), "kind", "none")  # as train_bundle records it
+    want_prior = NO_PRIOR if settings.prior is None else settings.prior.value  # as train_bundle records it
     bundle = load_bundle(model_path) if model_path.exists() else None
-    if bundle is not None and bundle.provenance.get("prior", "none") != want_prior:
-        print(f"  {model_path} was trained on prior {bundle.provenance.get('prior', 'none')!r}, not "
+    if bundle is not None and bundle.provenance.get("prior", NO_PRIOR) != want_prior:
+        print(f"  {model_path} was trained on prior {bundle.provenance.get('prior', NO_PRIOR)!r}, not "
               f"{want_prior!r} (an older demo): training anew")
         bundle = None
     if bundle is not None:
         print(f"  reusing {model_path} (delete it to train anew)")
+        parts = [Split.sequential(len(c), settings.train_cycles, settings.val_cycles, settings.gap) for c in sets]
     else:
-        narx, ragd = model_configs(s, inputs, None, args.seed, cycle_theta0_deg(ms.cycles))
-        recs = [{"recording": p.name, "test_point": c.metadata.get("test_point", {}),
-                 **{f"{k}_cycles": [int(n) for n in c.cycles[getattr(part, k)]] for k in ("train", "val", "test")}}
-                for p, c, part in zip(paths, sets, ms.parts)]
-        prov = {"recording": ", ".join(p.name for p in paths), "recordings": recs,
-                VALIDITY_KEY: validity_range(sets, [part.train for part in ms.parts], sets[0].engine)}
-        bundle = train_bundle(ms.cycles, inputs, ms.split, narx=narx, ragd=ragd, scaling=scaling, prior=s.grid_prior,
-                              progress=_progress_bar(epochs, args.quiet), provenance=prov)
-        for k in ("train_cycles", "val_cycles", "test_cycles"):  # per recording in "recordings"
-            bundle.provenance.pop(k)
+        t = train_recordings(sets, settings, names=[p.name for p in paths], progress=_progress_bar(epochs, args.quiet))
+        bundle, parts = t.bundle, t.parts
         save_bundle(model_path, bundle)
-        print(f"  best epoch {bundle.curves['ragd_best_epoch']} of {epochs}; wrote {model_path}")
+        print(f"  best epoch {bundle.best_epoch} of {epochs}; wrote {model_path}")
+    n_train, n_val = (sum(len(getattr(p, k)) for p in parts) for k in ("train", "val"))
     print(f"  (cycles 0-{s.grid_train_per_point - 1} of each point trained in blocks of {s.block_cycles} "
           f"interleaved point by point, epoch chosen on cycles {s.grid_train_per_point}-"
           f"{s.grid_train_per_point + s.grid_val_per_point - 1} of each, velocity scaled by the mean speed; "
@@ -330,14 +322,15 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     rpm, nm = MULTI_TEST_POINT
     scored = [((rpm, nm), test_cs, np.arange(len(test_cs)), "all cycles (recording not trained on)")]
     scored += [(tuple(p), c, part.test, "unseen cycles of a trained point")
-               for p, c, part in zip(grid, sets, ms.parts)]
+               for p, c, part in zip(grid, sets, parts)]
     points = []
     for (r, n), cs, index, scope in scored:
         summaries, _ = evaluate(bundle, cs, index)
         points.append({"rpm": float(r), "nm": float(n), "n_cycles": int(len(index)), "scope": scope,
-                       "summaries": summaries})
+                       "summaries": by_label(summaries)})
     unseen = points[0]
-    single_summ, _ = evaluate(single, test_cs, np.arange(len(test_cs)))
+    single_summ = by_label(evaluate(single, test_cs, np.arange(len(test_cs)))[0])
+    ragd, avg = K.RAGD.label, K.AVERAGE_CYCLE.label
     print(f"\nmulti-condition model (trained at {trained}) at unseen {rpm:g} rpm {nm:g} Nm, "
           f"{unseen['n_cycles']} cycles (all; recording never trained on, inside the trained range)")
     print(format_table(unseen["summaries"], "text"))
@@ -347,18 +340,18 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     print("\nmulti-condition model on the unseen cycles of its trained points "
           "(RAGD mean |Pmax err| / mean |angle err| / Pmax correlation; average cycle beside)")
     for p in points[1:]:
-        print(f"  {p['rpm']:g} rpm {p['nm']:g} Nm, {p['n_cycles']} cycles: RAGD {_ragd_line(p['summaries']['RAGD'])}"
-              f"; average cycle {p['summaries']['average cycle']['pmax_err_pct']['mean_abs']:.2f} % / "
-              f"{p['summaries']['average cycle']['theta_err_deg']['mean_abs']:.2f} deg")
-    m_err, s_err = (x["RAGD"]["pmax_err_pct"]["mean_abs"] for x in (unseen["summaries"], single_summ))
-    print(f"\n  at {rpm:g}/{nm:g}: multi-condition RAGD {_ragd_line(unseen['summaries']['RAGD'])}; single-point "
-          f"RAGD {_ragd_line(single_summ['RAGD'])}"
+        print(f"  {p['rpm']:g} rpm {p['nm']:g} Nm, {p['n_cycles']} cycles: RAGD {_ragd_line(p['summaries'][ragd])}"
+              f"; average cycle {p['summaries'][avg]['pmax_err_pct']['mean_abs']:.2f} % / "
+              f"{p['summaries'][avg]['theta_err_deg']['mean_abs']:.2f} deg")
+    m_err, s_err = (x[ragd]["pmax_err_pct"]["mean_abs"] for x in (unseen["summaries"], single_summ))
+    print(f"\n  at {rpm:g}/{nm:g}: multi-condition RAGD {_ragd_line(unseen['summaries'][ragd])}; single-point "
+          f"RAGD {_ragd_line(single_summ[ragd])}"
           + ("; one operating point does not teach the network how the pressure trace changes with speed "
              "and load, a map of them does" if s_err > m_err else ""))
     return {"grid_points": [list(p) for p in grid], "data_seed": GRID_DATA_SEED, "seed": args.seed,
             "recordings": [p.name for p in paths], "unseen_recording": test_path.name,
-            "epochs": epochs, "best_epoch": bundle.curves.get("ragd_best_epoch"),
-            "n_train": int(len(ms.split.train)), "n_val": int(len(ms.split.val)),
+            "epochs": epochs, "best_epoch": bundle.best_epoch,
+            "n_train": int(n_train), "n_val": int(n_val),
             "recording_cycles": [len(c) for c in sets],
             "points": points,
             "single_point_model": {"trained_at": list(single_at), "rpm": rpm, "nm": nm, "n_cycles": int(len(test_cs)),
@@ -385,9 +378,9 @@ def _view(args, out: Path, processed: Path, bundle, cs, split) -> None:
     listen = viewer.listener(lambda r: BlockLogger(r, batch_s=1e9))
     for _, _, block in rec.iter_messages():
         listen(block)
-    curves = bundle.curves["RAGD"]
+    curves = bundle.curves_of()
     viewer.call(log_training, np.arange(1, len(curves["val_rmse_bar"]) + 1), np.square(curves["train_rmse_bar"]),
-                np.square(curves["val_rmse_bar"]), bundle.curves["ragd_best_epoch"])
+                np.square(curves["val_rmse_bar"]), bundle.best_epoch)
     viewer.call(log_reconstruction, **reconstruction_arrays(bundle, cs, index=split.test))
     viewer.call(log_provenance, provenance_markdown(rec.metadata, source=str(processed),
                                                     extra={"model": "RAGD NARX, velocity + acceleration"}))

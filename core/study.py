@@ -33,17 +33,23 @@ import os
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
+from .model.estimator import EstimatorKind
 from .model.evaluate import cycle_errors, summarise
-from .model.multi import concat_cycle_sets, grid_scaling, multi_split
-from .model.workflow import INPUTS, METHODS, Split, cycle_theta0_deg, evaluate, input_arrays, train_bundle
+from .model.workflow import METHODS, TrainSettings, cycle_theta0_deg, evaluate, parse_prior, train_recordings
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
-           "concat_cycle_sets", "grid_scaling", "model_configs", "multi_condition_data"]
+           "job_settings", "Lost", "Criterion"]
+
+K = EstimatorKind
+#: Keys of the methods in the study's results (plain data, as in the JSON beside the report).
+LABELS = tuple(k.label for k in METHODS)
+RAGD, TEACHER, PHYSICAL, AVERAGE, INVERSE, LAGGED = LABELS
 
 
 @dataclass(frozen=True)
@@ -73,7 +79,7 @@ class StudySettings:
     grid_val_per_point: int = 10
     grid_seeds: tuple = (0, 1, 2)     # weight seeds of the multi-condition model (recordings: simulator seed 0)
     grid_velocity_scale: str = "mean"  # "mean": (omega - mean) / mean (per unit); "std": unit std like the others
-    grid_prior: str = "lagged"        # what the multi-condition RAGD learns on (model.workflow.PRIORS)
+    grid_prior: str = "lagged"        # what the multi-condition RAGD learns on (model.workflow.parse_prior)
     engines: tuple = ("default", "b")  # simulated engines of the multi-condition model (SIM_ENGINES keys)
     jobs: int = 2                     # worker processes (each single-threaded)
     quick: bool = False
@@ -301,18 +307,31 @@ def plan(s: StudySettings) -> list:
     return jobs
 
 
-def model_configs(s: StudySettings, inputs, hidden, seed, theta0):
-    """(NarxConfig, RagdConfig) of a study job: ``hidden`` neurons (None: ``s.hidden``), weight
-    seed ``seed``, ``theta0`` the angle of each cycle's first sample (:func:`cycle_theta0_deg`)."""
-    from .model.narx import NarxConfig
-    from .model.ragd import RagdConfig
+def job_settings(s: StudySettings, key: str, seed: int) -> TrainSettings:
+    """The :class:`~crankpress.model.workflow.TrainSettings` of a study job (``key`` of
+    :data:`ROWS` or ``"multi"``; ``seed`` the weight seed).
 
-    narx = NarxConfig(n_inputs=len(inputs), input_delay=s.input_delay, output_delay=s.output_delay,
-                      n_hidden=hidden or s.hidden, input_names=tuple(INPUTS[n][1] for n in inputs))
-    ragd = RagdConfig(n_epochs=s.epochs, cycles_per_epoch=s.block_cycles, block_schedule=s.schedule,
-                      mu_v=s.mu, mu_w=s.mu, alpha_v=s.alpha_rate, alpha_w=s.alpha_rate, seed=seed,
-                      theta0_deg=theta0)
-    return narx, ragd
+    A single-point row trains on cycles ``0 .. train_cycles-1`` (the paper-protocol rows:
+    one block of ``block_cycles``, repeated), validates on the next ``val_cycles`` and
+    tests from ``test_from`` on. The multi-condition model (``"multi"``) trains on cycles
+    ``0 .. grid_train_per_point-1`` of each grid point, in blocks interleaved point by point,
+    validates on the next ``grid_val_per_point`` of each (together) and tests on the rest,
+    learning on ``grid_prior``. The demo trains its multi-condition model by these settings too.
+    """
+    common = dict(hidden=s.hidden, input_delay=s.input_delay, output_delay=s.output_delay, epochs=s.epochs,
+                  block_cycles=s.block_cycles, mu=s.mu, alpha_rate=s.alpha_rate, seed=seed)
+    if key == "multi":
+        return TrainSettings(inputs=MULTI[2], train_cycles=s.grid_train_per_point, val_cycles=s.grid_val_per_point,
+                             gap=0, schedule=s.schedule, prior=parse_prior(s.grid_prior),
+                             velocity_scale=s.grid_velocity_scale, **common)
+    _, inputs, hidden = ROWS[key]
+    train, schedule = (s.block_cycles, "repeat") if key in PAPER_PROTOCOL else (s.train_cycles, s.schedule)
+    if train + s.val_cycles > s.test_from:
+        raise ValueError(f"{train} training + {s.val_cycles} validation cycles do not fit before test cycle "
+                         f"{s.test_from}")
+    return TrainSettings(inputs=inputs, train_cycles=train, val_cycles=s.val_cycles,
+                         gap=s.test_from - train - s.val_cycles, schedule=schedule, prior=None,
+                         **{**common, "hidden": hidden or s.hidden})
 
 
 def _physical_on_alpha(cs_train, split, cs_test, index):
@@ -333,7 +352,7 @@ def _physical_on_alpha(cs_train, split, cs_test, index):
 
 def _stability(curves: dict, bundle) -> dict:
     """Is RAGD finite and bounded over every epoch?"""
-    c = curves["RAGD"]
+    c = curves[K.RAGD.label]
     tr = np.asarray(c["train_rmse_bar"], dtype=float)
     jac = np.asarray(c["max_jacobian_norm"], dtype=float)
     W, V = bundle.model.W, bundle.model.V
@@ -342,32 +361,6 @@ def _stability(curves: dict, bundle) -> dict:
             "max_train_rmse_bar": float(np.nanmax(tr)), "last_train_rmse_bar": float(tr[-1]),
             "max_jacobian_norm": float(np.nanmax(jac)),
             "max_abs_weight": float(max(np.abs(W).max(), np.abs(V).max()))}
-
-
-def multi_condition_data(sets, s: StudySettings, names=None):
-    """Training data of the multi-condition model (the "multi" job), from one CycleSet per grid point.
-
-    ``sets``: the recordings of ``s.grid_points``, in that order (``names``: how errors name
-    them, default "RPM rpm NM Nm"). Cycles ``0 .. grid_train_per_point-1`` of each train,
-    presented in blocks of ``block_cycles`` interleaved point by point; the next
-    ``grid_val_per_point`` cycles of each choose the epoch (together); every later cycle of
-    a point is unseen. Returns ``(ms, scaling)``: the
-    :class:`~crankpress.model.multi.MultiSplit` (``ms.cycles`` all points' cycles,
-    ``ms.split`` indices into them, ``ms.parts[i].test`` the unseen cycles of point ``i`` in
-    its own CycleSet) and the networks' input/target scaling over the training cycles
-    (:func:`~crankpress.model.multi.grid_scaling` by ``s.grid_velocity_scale``). Used by
-    ``crankpress study`` and ``crankpress demo`` alike, so both train the same model.
-    """
-    if len(sets) != len(s.grid_points):
-        raise ValueError(f"{len(sets)} recordings for {len(s.grid_points)} grid points")
-    names = list(names) if names is not None else [f"{rpm:g} rpm {nm:g} Nm" for rpm, nm in s.grid_points]
-    ms = multi_split(sets, n_train=s.grid_train_per_point, n_val=s.grid_val_per_point, gap=0,
-                     block_cycles=s.block_cycles, names=names)
-    inputs = MULTI[2]
-    train = ms.split.train
-    scaling = grid_scaling(input_arrays(ms.cycles, inputs)[train], ms.cycles.merged_bar[train], inputs,
-                           s.grid_velocity_scale)
-    return ms, scaling
 
 
 def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
@@ -387,51 +380,40 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
             loaded[k] = load_cycles(paths[k])
         return loaded[k]
 
+    ts = job_settings(s, job.key, job.seed)
     if job.key == "multi":
-        inputs, hidden = MULTI[2], None
-        ms, scaling = multi_condition_data([cycles_at(rpm, nm, GRID_DATA_SEED) for rpm, nm in s.grid_points], s)
-        cs, split, home = ms.cycles, ms.split, None
+        sets = [cycles_at(rpm, nm, GRID_DATA_SEED) for rpm, nm in s.grid_points]
+        names, home = [f"{rpm:g} rpm {nm:g} Nm" for rpm, nm in s.grid_points], None
     else:
-        _, inputs, hidden = ROWS[job.key]
-        if job.key in PAPER_PROTOCOL:
-            s = replace(s, train_cycles=s.block_cycles, schedule="repeat")
-        cs = cycles_at(*s.train_point, job.seed)
-        if s.train_cycles + s.val_cycles > s.test_from or s.test_from >= len(cs):
-            raise ValueError(f"{len(cs)} cycles cannot hold {s.train_cycles} training + {s.val_cycles} validation "
-                             f"cycles before test cycle {s.test_from}")
-        split = Split(np.arange(s.train_cycles), np.arange(s.train_cycles, s.train_cycles + s.val_cycles),
-                      np.arange(s.test_from, len(cs)))
-        home = tuple(s.train_point)
-        scaling = None
-    narx, ragd = model_configs(s, inputs, hidden, job.seed, cycle_theta0_deg(cs))
-    bundle = train_bundle(cs, inputs, split, narx=narx, ragd=ragd, baselines=True, scaling=scaling,
-                          prior=s.grid_prior if job.key == "multi" else "none")
-    phys = bundle.estimators.get("physical inverse")
+        sets, home = [cycles_at(*s.train_point, job.seed)], tuple(s.train_point)
+        names = [f"{home[0]:g} rpm {home[1]:g} Nm, seed {job.seed}"]
+    t = train_recordings(sets, ts, names=names)
+    bundle, cs, split = t.bundle, t.cycles, t.split
+    phys = bundle.estimators.get(K.PHYSICAL_INVERSE)
     t_train = time.perf_counter() - t0
     results = []
     for rpm, nm in job.tests:
         at_home = home is not None and (float(rpm), float(nm)) == home
         if job.key == "multi" and (rpm, nm) in [tuple(p) for p in s.grid_points]:
             # a trained grid point: score only its cycles after the training and validation ones
-            ct = cycles_at(rpm, nm, GRID_DATA_SEED)
-            index = np.arange(s.grid_train_per_point + s.grid_val_per_point, len(ct))
-            scope = "unseen cycles of a trained point"
+            i = [tuple(p) for p in s.grid_points].index((rpm, nm))
+            ct, index, scope = t.sets[i], t.parts[i].test, "unseen cycles of a trained point"
         elif at_home:
             ct, index, scope = cs, split.test, "unseen cycles of the training recording"
         else:
             ct = cycles_at(rpm, nm, 0 if job.key != "multi" else GRID_DATA_SEED)
             index, scope = np.arange(len(ct)), "all cycles (recording not trained on)"
         summ, _ = evaluate(bundle, ct, index)
-        if "physical inverse" not in summ:
-            summ["physical inverse"] = _physical_on_alpha(cs, split, ct, index)
-            summ["physical inverse"]["note"] = "on the processed acceleration"
-        summ = {m: summ[m] for m in METHODS}
+        if K.PHYSICAL_INVERSE not in summ:
+            summ[K.PHYSICAL_INVERSE] = _physical_on_alpha(cs, split, ct, index)
+            summ[K.PHYSICAL_INVERSE]["note"] = "on the processed acceleration"
+        summ = {m.label: summ[m] for m in METHODS}
         results.append({"rpm": float(rpm), "nm": float(nm), "scope": scope, "n_cycles": int(len(index)),
                         "summaries": summ})
-    return {"job": asdict(job), "inputs": list(inputs), "hidden": narx.n_hidden,
+    return {"job": asdict(job), "inputs": list(ts.inputs), "hidden": ts.hidden,
             "n_train": int(len(split.train)), "n_val": int(len(split.val)),
-            "best_epoch": int(bundle.curves["ragd_best_epoch"]),
-            "tf_best_epoch": int(bundle.curves.get("teacher_forced_best_epoch", 0)),
+            "best_epoch": int(bundle.best_epoch),
+            "tf_best_epoch": int(bundle.curves.get(f"{K.TEACHER_FORCED.value}_best_epoch", 0)),
             "stability": _stability(bundle.curves, bundle),
             "physical_inverse": None if phys is None else
             {"inertia_kg_m2": phys.inertia_kg_m2, "eps_fraction": phys.eps_fraction},
@@ -589,14 +571,22 @@ def _result_at(job_result, rpm, nm):
     return None
 
 
-def acceptance(study) -> list:
-    """(criterion, value text, met) of the accuracy acceptance items."""
+class Criterion(NamedTuple):
+    """An acceptance row of the report."""
+
+    criterion: str
+    measured: str   # the value text
+    met: bool
+
+
+def acceptance(study) -> list[Criterion]:
+    """The accuracy acceptance items (:class:`Criterion` rows)."""
     s = study["settings"]
     seeds = s["seeds"]
     tp = tuple(s["train_point"])
     rows = []
 
-    def figs(key, seed, method="RAGD"):
+    def figs(key, seed, method=RAGD):
         jr = _find(study, key, seed)
         sm = _result_at(jr, *tp)["summaries"][method]
         return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"),
@@ -605,15 +595,16 @@ def acceptance(study) -> list:
 
     for seed in seeds:
         p, t, c, *_ = figs("synth24", seed)
-        rows.append((f"synthesised acceleration (24 hidden), 1000/10, seed {seed}: <= 4 % / <= 2 deg / corr >= 0.9",
-                     f"{p:.2f} % / {t:.2f} deg / {c:.3f}", p <= 4 and t <= 2 and c >= 0.9))
+        rows.append(Criterion(
+            f"synthesised acceleration (24 hidden), 1000/10, seed {seed}: <= 4 % / <= 2 deg / corr >= 0.9",
+            f"{p:.2f} % / {t:.2f} deg / {c:.3f}", p <= 4 and t <= 2 and c >= 0.9))
     for seed in seeds:
         p, t, c, s2p, s2t, mse = figs("va", seed)
-        a = figs("va", seed, "average cycle")
+        a = figs("va", seed, AVERAGE)
         bias = [_val(_result_at(_find(study, "va", seed), *tp)["summaries"][m], k, "mean")
-                for m in ("RAGD", "average cycle") for k in ("pmax_err_pct", "theta_err_deg")]
+                for m in (RAGD, AVERAGE) for k in ("pmax_err_pct", "theta_err_deg")]
         better = p < a[0] and t < a[1] and s2p < a[3] and s2t < a[4] and mse < a[5]
-        rows.append((f"velocity + acceleration (record -> process), 1000/10, seed {seed}: "
+        rows.append(Criterion(f"velocity + acceleration (record -> process), 1000/10, seed {seed}: "
                      "<= 5 % / <= 2 deg / corr >= 0.8, "
                      "better than the average cycle on every figure (mean abs and 2s of Pmax and angle errors, MSE)",
                      f"{p:.2f} % / {t:.2f} deg / {c:.3f} (average cycle {a[0]:.2f} % / {a[1]:.2f} deg, "
@@ -629,15 +620,15 @@ def acceptance(study) -> list:
         hi = max(p[0] for p in s["grid_points"])
         for rpm, nm in s["grid_test_points"]:
             if lo < rpm < hi:
-                sms = [_result_at(jr, rpm, nm)["summaries"]["RAGD"] for _, jr in runs]
+                sms = [_result_at(jr, rpm, nm)["summaries"][RAGD] for _, jr in runs]
                 ps = [_val(sm, "pmax_err_pct", "mean_abs") for sm in sms]
                 txt = ", ".join(f"seed {sd}: {p:.2f} % (bias {_val(sm, 'pmax_err_pct', 'mean'):+.2f})"
                                 for (sd, _), p, sm in zip(runs, ps, sms))
-                rows.append((f"multi-condition model at unseen {rpm:g} rpm {nm:g} Nm: <= 8 % "
+                rows.append(Criterion(f"multi-condition model at unseen {rpm:g} rpm {nm:g} Nm: <= 8 % "
                              f"(every weight seed, {len(runs)})", txt, all(p <= 8 for p in ps)))
     st = [r["stability"] for r in study["results"]]
     ok = all(x["all_finite"] for x in st) and all(x["epochs_run"] == s["epochs"] for x in st)
-    rows.append((f"RAGD finite and bounded for {s['epochs']} epochs in every configuration ({len(st)} runs)",
+    rows.append(Criterion(f"RAGD finite and bounded for {s['epochs']} epochs in every configuration ({len(st)} runs)",
                  f"max online RMSE {max(x['max_train_rmse_bar'] for x in st):.2f} bar, max |weight| "
                  f"{max(x['max_abs_weight'] for x in st):.2f}, "
                  f"max Jacobian norm {max(x['max_jacobian_norm'] for x in st):.0f}",
@@ -674,8 +665,8 @@ def inside_points(s) -> list:
             if min(rpms) < p[0] < max(rpms) and min(nms) < p[1] < max(nms)]
 
 
-def map_acceptance(study) -> list:
-    """(criterion, value text, met) of issue 16's accuracy items, per engine, every weight seed."""
+def map_acceptance(study) -> list[Criterion]:
+    """Issue 16's accuracy items (:class:`Criterion` rows), per engine, every weight seed."""
     s = study["settings"]
     rows = []
     for engine in _engines(s):
@@ -684,7 +675,7 @@ def map_acceptance(study) -> list:
             continue
         name = study.get("engines", {}).get(engine, {}).get("label", f"engine {engine}")
 
-        def figs(jr, rpm, nm, m="RAGD"):
+        def figs(jr, rpm, nm, m=RAGD):
             sm = _result_at(jr, rpm, nm)["summaries"][m]
             return (_val(sm, "pmax_err_pct", "mean_abs"), _val(sm, "theta_err_deg", "mean_abs"),
                     _val(sm, "pmax_corr", None))
@@ -693,7 +684,7 @@ def map_acceptance(study) -> list:
         for rpm, nm in s["grid_points"]:
             f = [figs(jr, rpm, nm) for _, jr in runs]
             ok = all(p <= t["pmax_pct"] and th <= t["theta_deg"] and c >= t["corr"] for p, th, c in f)
-            rows.append((f"{name}, multi-condition model at trained point {rpm:g}/{nm:g}, unseen cycles: "
+            rows.append(Criterion(f"{name}, multi-condition model at trained point {rpm:g}/{nm:g}, unseen cycles: "
                          f"<= {t['pmax_pct']:g} % / <= {t['theta_deg']:g} deg / r >= {t['corr']:g}, "
                          f"every weight seed ({len(runs)})",
                          "; ".join(f"seed {sd}: {p:.2f} % / {th:.2f} deg / {c:.3f}"
@@ -702,13 +693,13 @@ def map_acceptance(study) -> list:
         for rpm, nm in inside_points(s):
             f = [figs(jr, rpm, nm) for _, jr in runs]
             ok = all(p <= t["pmax_pct"] and th <= t["theta_deg"] for p, th, _ in f)
-            rows.append((f"{name}, multi-condition model at unseen {rpm:g}/{nm:g} (inside the trained range): "
+            rows.append(Criterion(f"{name}, multi-condition model at unseen {rpm:g}/{nm:g} (inside the trained range): "
                          f"<= {t['pmax_pct']:g} % / <= {t['theta_deg']:g} deg, every weight seed ({len(runs)})",
                          "; ".join(f"seed {sd}: {p:.2f} % / {th:.2f} deg"
                                    for (sd, _), (p, th, _) in zip(runs, f)), ok))
         lost = beaten_by(study, engine)
         n = len(runs) * len(_result_points(runs)) * 2 * len(MAP_FIGURES)
-        rows.append((f"{name}: RAGD beats the average cycle and the inverse model on every figure "
+        rows.append(Criterion(f"{name}: RAGD beats the average cycle and the inverse model on every figure "
                      f"({', '.join(f[0] for f in MAP_FIGURES)}) at every point, every weight seed",
                      (f"lost {len(lost)} of {n} comparisons (where and why: *Where RAGD does not beat the "
                       "baselines* below)") if lost else f"won all {n} comparisons", not lost))
@@ -736,7 +727,7 @@ def why_not_met(study) -> str:
         runs = _multi_runs(study, engine)
         if not runs:
             continue
-        methods = [m for m in ("RAGD", "inverse model", "lagged inverse")
+        methods = [m for m in (RAGD, INVERSE, LAGGED)
                    if m in _result_at(runs[0][1], *trained[0])["summaries"]]
         f = {(m, w, k): rng(engine, pts, m, k) for m in methods
              for w, pts in (("trained", trained), ("unseen", unseen))
@@ -746,26 +737,26 @@ def why_not_met(study) -> str:
             f"point(s), {f[m, 'trained', 'pmax_err_pct']} % / {f[m, 'trained', 'theta_err_deg']} deg at the "
             f"trained points (net IMEP {f[m, 'unseen', 'imep_err_pct']} and {f[m, 'trained', 'imep_err_pct']} %)"
             for m in methods))
-        inv = {w: [_val(_result_at(jr, *p)["summaries"]["inverse model"], "pmax_err_pct", "mean_abs")
+        inv = {w: [_val(_result_at(jr, *p)["summaries"][INVERSE], "pmax_err_pct", "mean_abs")
                    for _, jr in runs for p in pts] for w, pts in (("trained", trained), ("unseen", unseen))}
         if inv["unseen"] and min(inv["unseen"]) > 3.0 * max(inv["trained"]):
             swings.append(engine)
         lost = beaten_by(study, engine)
-        all_lost += [(engine, (x[1], x[2]) in trained, *x) for x in lost]
+        all_lost += [(x, (x.rpm, x.nm) in trained) for x in lost]
         if lost:
             groups = {}
-            for _, _, _, fname, _, base, _ in lost:
-                groups[(base, fname)] = groups.get((base, fname), 0) + 1
+            for x in lost:
+                groups[(x.baseline, x.figure)] = groups.get((x.baseline, x.figure), 0) + 1
             n_each = len(runs) * len(_result_points(runs))
             lost_text.append(f"engine {engine}: " + ", ".join(
                 f"to the {base} on {fname} in {k} of {n_each}" for (base, fname), k in sorted(groups.items())))
-        if "lagged inverse" in methods:
+        if LAGGED in methods:
             wins = n = 0
             for _, jr in runs:
                 for r in jr["results"]:
                     for _, key, sub, higher in MAP_FIGURES:
-                        mine = _val(r["summaries"]["RAGD"], key, sub)
-                        other = _val(r["summaries"]["lagged inverse"], key, sub)
+                        mine = _val(r["summaries"][RAGD], key, sub)
+                        other = _val(r["summaries"][LAGGED], key, sub)
                         if np.isfinite(other):
                             n += 1
                             wins += bool(np.isfinite(mine) and (mine > other if higher else mine < other))
@@ -776,22 +767,21 @@ def why_not_met(study) -> str:
         text += ("RAGD loses (seed-point pairs) " + "; ".join(lost_text) + " (table *Where RAGD does not beat the "
                  "baselines* below). ")
         integral = ("mean abs IMEP err %", "mean abs MFB50 err deg", "MSE bar^2")
-        inv_trained = [x for x in all_lost if x[7] == "inverse model" and x[1]]
-        if inv_trained and all(x[5] in integral for x in inv_trained):
+        inv_trained = [x for x, at_trained in all_lost if x.baseline == INVERSE and at_trained]
+        if inv_trained and all(x.figure in integral for x in inv_trained):
             text += ("Why, against the inverse model at the trained points: it is fitted at order 3 on those very "
                      "points and follows their low-pressure part a little better, and net IMEP, MFB50 and the MSE "
                      "weigh the whole stroke, where a bias of a few hundredths of a bar counts. ")
         elif inv_trained:
-            gap = max(x[6] - x[8] for x in inv_trained if x[5] == "mean abs theta err deg") if any(
-                x[5] == "mean abs theta err deg" for x in inv_trained) else 0.0
+            gap = max((x.ragd - x.value for x in inv_trained if x.figure == "mean abs theta err deg"), default=0.0)
             text += ("Why, against the inverse model at the trained points: it is fitted at order 3 on those very "
                      "points and follows their low-pressure part a little better (net IMEP, MFB50, MSE weigh the "
                      "whole stroke)" + (f"; the angle losses are within {gap:.2f} deg" if gap else "") + ". ")
-        avg = [x for x in all_lost if x[7] == "average cycle"]
+        avg = [x for x, _ in all_lost if x.baseline == AVERAGE]
         if avg:
             vals = []
             for fname, unit in (("mean abs IMEP err %", "%"), ("mean abs MFB50 err deg", "deg")):
-                v = [x[8] for x in avg if x[5] == fname]
+                v = [x.value for x in avg if x.figure == fname]
                 if v:
                     vals.append(f"{fname.split()[2]} {min(v):.2f}-{max(v):.2f} {unit}")
             text += ("Why, against the average cycle: where it wins, its error is the cycle-to-cycle spread of the "
@@ -813,21 +803,33 @@ def _result_points(runs) -> list:
     return [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
 
 
-def beaten_by(study, engine) -> list:
-    """(seed, rpm, nm, figure, RAGD value, baseline, its value) wherever a baseline does better
-    than RAGD on a figure of :data:`MAP_FIGURES` (the average cycle has no correlation)."""
+class Lost(NamedTuple):
+    """A comparison RAGD loses to a baseline (:func:`beaten_by`)."""
+
+    seed: int
+    rpm: float
+    nm: float
+    figure: str       # name of a figure of MAP_FIGURES
+    ragd: float       # RAGD's value of it
+    baseline: str     # the baseline's label
+    value: float      # the baseline's value
+
+
+def beaten_by(study, engine) -> list[Lost]:
+    """Every comparison (:class:`Lost`) where a baseline does better than RAGD on a figure of
+    :data:`MAP_FIGURES` (the average cycle has no correlation)."""
     out = []
     for sd, jr in _multi_runs(study, engine):
         for r in jr["results"]:
             for fname, key, sub, higher in MAP_FIGURES:
-                mine = _val(r["summaries"]["RAGD"], key, sub)
-                for base in ("average cycle", "inverse model"):
+                mine = _val(r["summaries"][RAGD], key, sub)
+                for base in (AVERAGE, INVERSE):
                     other = _val(r["summaries"][base], key, sub)
                     if not np.isfinite(other):
                         continue  # a figure the baseline has none of (the average cycle's correlation)
                     worse = (not np.isfinite(mine)) or (mine < other if higher else mine > other)
                     if worse:
-                        out.append((sd, r["rpm"], r["nm"], fname, mine, base, other))
+                        out.append(Lost(sd, r["rpm"], r["nm"], fname, mine, base, other))
     return out
 
 
@@ -862,7 +864,7 @@ def _map_tables(study) -> str:
         trained = [tuple(p) for p in s["grid_points"]]
         for rpm, nm in _result_points(runs):
             pt = f"{rpm:g}/{nm:g}" if (rpm, nm) in trained else f"*{rpm:g}/{nm:g}*"
-            for m in ("RAGD", "average cycle", "inverse model", "lagged inverse"):
+            for m in (RAGD, AVERAGE, INVERSE, LAGGED):
                 if m not in _result_at(runs[0][1], rpm, nm)["summaries"]:
                     continue  # results of a study before the lagged inverse existed
                 cells = []
@@ -881,8 +883,8 @@ def _map_tables(study) -> str:
                      "seeds).\n")
             L.append("| baseline | point | figure | seeds | RAGD | baseline |\n|---|---|---|---|---|---|")
             groups = {}
-            for sd, rpm, nm, fname, mine, base, other in lost:
-                groups.setdefault((base, rpm, nm, fname), []).append((sd, mine, other))
+            for x in lost:
+                groups.setdefault((x.baseline, x.rpm, x.nm, x.figure), []).append((x.seed, x.ragd, x.value))
             for (base, rpm, nm, fname), items in groups.items():
                 mine = np.array([m for _, m, _ in items], dtype=float)
                 L.append(f"| {base} | {rpm:g}/{nm:g} | {fname} | {','.join(str(sd) for sd, _, _ in items)} | "
@@ -899,7 +901,7 @@ def _spread_rows(study):
              "|---|---|" + "---|" * len(_COLS)]
     for key in KEY_ROWS:
         have = [sd for sd in seeds if _find(study, key, sd) is not None]
-        for m in METHODS:
+        for m in LABELS:
             cells = []
             for _, k, sub, f in _COLS:
                 v = np.array([_val(_result_at(_find(study, key, sd), *tp)["summaries"].get(m, {}), k, sub)
@@ -928,7 +930,7 @@ def _multi_seed_section(study, engine="default") -> str:
     for sd, jr in runs:
         cells = []
         for rpm, nm in pts:
-            sm = _result_at(jr, rpm, nm)["summaries"]["RAGD"]
+            sm = _result_at(jr, rpm, nm)["summaries"][RAGD]
             cells.append(f"{_fmt(_val(sm, 'pmax_err_pct', 'mean_abs'), '{:.2f}')} "
                          f"({_fmt(_val(sm, 'pmax_err_pct', 'mean'), '{:+.2f}')}) / "
                          f"{_fmt(_val(sm, 'theta_err_deg', 'mean_abs'), '{:.2f}')}")
@@ -967,8 +969,8 @@ def write_report(study) -> str:
              "to compare with.\n")
     L.append("## Acceptance (accuracy items of issue 5)\n")
     L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
-    for crit, val, ok in acceptance(study):
-        L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
+    for row in acceptance(study):
+        L.append(f"| {row.criterion} | {row.measured} | {'yes' if row.met else '**no**'} |")
     L.append("")
     rows16 = map_acceptance(study)
     if rows16:
@@ -981,15 +983,15 @@ def write_report(study) -> str:
                     if s.get("grid_prior", "none") != "none" else "")
                  + "; the tables per engine are under *The multi-condition model on every engine*.\n")
         L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
-        for crit, val, ok in rows16:
-            L.append(f"| {crit} | {val} | {'yes' if ok else '**no**'} |")
+        for row in rows16:
+            L.append(f"| {row.criterion} | {row.measured} | {'yes' if row.met else '**no**'} |")
         L.append("")
         L.append(why_not_met(study))
 
     L.append(f"## Summary (seed {seeds[0]}): RAGD beside the baselines, "
              "mean |Pmax err| % / mean |theta err| deg / corr Pmax / mean |IMEP err| % / mean |MFB50 err| deg\n")
-    L.append("| model | trained on | tested at | cycles | " + " | ".join(METHODS) + " |")
-    L.append("|---|---|---|---|" + "---|" * len(METHODS))
+    L.append("| model | trained on | tested at | cycles | " + " | ".join(LABELS) + " |")
+    L.append("|---|---|---|---|" + "---|" * len(LABELS))
     order = ["synth8", "synth24", "alpha", "omega", "va", "va_paper", "multi"]
     summary_rows = [(k, "default") for k in order] + [("multi", e) for e in _engines(s) if e != "default"]
     for key, engine in summary_rows:
@@ -1001,7 +1003,7 @@ def write_report(study) -> str:
         label = _label(key) + ("" if engine == "default" else f", engine {engine}")
         for r in jr["results"]:
             cells = []
-            for m in METHODS:
+            for m in LABELS:
                 sm = r["summaries"].get(m, {})
                 cells.append(f"{_fmt(_val(sm, 'pmax_err_pct', 'mean_abs'), '{:.2f}')} / "
                              f"{_fmt(_val(sm, 'theta_err_deg', 'mean_abs'), '{:.2f}')} / "
@@ -1029,7 +1031,7 @@ def write_report(study) -> str:
                      f"COV of measured Pmax {r['summaries']['average cycle']['pmax_cov_pct']:.2f} %\n")
             L.append("| method | " + " | ".join(c[0] for c in _COLS) + " |")
             L.append("|---|" + "---|" * len(_COLS))
-            for m in METHODS:
+            for m in LABELS:
                 sm = r["summaries"].get(m, {})
                 L.append(f"| {m} | " + " | ".join(_fmt(_val(sm, k, sub), f) for _, k, sub, f in _COLS) + " |")
             L.append("")
@@ -1049,7 +1051,7 @@ def write_report(study) -> str:
             if jr is None:
                 continue
             r = _result_at(jr, *s["train_point"])
-            sm, av = r["summaries"]["RAGD"], r["summaries"]["average cycle"]
+            sm, av = r["summaries"][RAGD], r["summaries"][AVERAGE]
             L.append(f"| {_label(key)} | {sd} | {jr['best_epoch']} | {_val(sm, 'pmax_err_pct', 'mean_abs'):.2f} | "
                      f"{_val(sm, 'theta_err_deg', 'mean_abs'):.2f} | {_fmt(_val(sm, 'pmax_corr', None), '{:.3f}')} | "
                      f"{_val(av, 'pmax_err_pct', 'mean_abs'):.2f} |")
@@ -1126,6 +1128,6 @@ def write_report(study) -> str:
 def summary_text(study) -> str:
     """Short console summary: acceptance lines and the runtime."""
     lines = [f"study finished in {study['total_s'] / 60:.1f} min; wrote {study['settings']['output']}"]
-    for crit, val, ok in acceptance(study) + map_acceptance(study):
-        lines.append(f"  [{'ok' if ok else 'NOT MET'}] {crit}: {val}")
+    for row in acceptance(study) + map_acceptance(study):
+        lines.append(f"  [{'ok' if row.met else 'NOT MET'}] {row.criterion}: {row.measured}")
     return "\n".join(lines)

@@ -10,6 +10,7 @@ from .. import __version__
 from ..conventions import CYCLE_DEG
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
+from .estimator import EstimatorKind, label_of
 from .evaluate import cycle_errors
 from .workflow import cycle_theta0_deg, input_arrays, load_bundle
 
@@ -38,7 +39,7 @@ def outside_markers(bundle, cs):
     return markers, reasons
 
 
-def predicted_blocks(bundle, cs, method: str = "RAGD"):
+def predicted_blocks(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD):
     """Blocks of the reconstruction: MergedPressure per cycle and CycleMetrics per cylinder.
 
     Yields ``(topic, block)``; the measured merged trace is written beside it. The
@@ -60,7 +61,8 @@ def predicted_blocks(bundle, cs, method: str = "RAGD"):
             tdc = CYCLE_DEG * int(k) + cs.firing_tdc_deg[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
                 int(k), cs.cylinders[c], tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
-                float(m.imep_pred_bar[i, c]), nan, nan, nan, float(m.mfb50_pred_deg[i, c]), nan, t0, method)
+                float(m.imep_pred_bar[i, c]), nan, nan, nan, float(m.mfb50_pred_deg[i, c]), nan, t0,
+                label_of(method))
 
 
 def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None,
@@ -103,7 +105,7 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
     return len(cs)
 
 
-def reconstruct(model_path, derived_blocks, method: str = "RAGD", warn=None) -> dict:
+def reconstruct(model_path, derived_blocks, method: EstimatorKind = EstimatorKind.RAGD, warn=None) -> dict:
     """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for derived blocks.
 
     Per-cycle errors are the mean over the cylinders of that cycle. ``warn(text)`` is
@@ -120,7 +122,7 @@ def reconstruct(model_path, derived_blocks, method: str = "RAGD", warn=None) -> 
     return reconstruction_arrays(bundle, cs, method)
 
 
-def reconstruction_arrays(bundle, cs, method: str = "RAGD", index=None) -> dict:
+def reconstruction_arrays(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD, index=None) -> dict:
     """Target and reconstructed traces of a CycleSet (cycles at ``index``), for the viewer."""
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))[sel]
