@@ -16,6 +16,9 @@ from crankpress.demo import MULTI_EFFORT, MULTI_TEST_POINT
 from crankpress.model.workflow import METHODS
 from crankpress.study import GRID_DATA_SEED, StudySettings
 
+#: How the results files name the estimators (their labels), in table order.
+LABELS = tuple(k.label for k in METHODS)
+
 ROOT = Path(__file__).resolve().parents[1]
 CHECK = ROOT / ".ci" / "check_demo.py"
 
@@ -71,8 +74,8 @@ def test_multi_stage_scores_the_unseen_point_and_the_trained_points(quick):
     assert all(p["n_cycles"] == grid_cycles - 3 - per and p["scope"] == "unseen cycles of a trained point"
                for p in trained)
     for p in m["points"]:
-        assert list(p["summaries"]) == list(METHODS)
-        for method in METHODS:
+        assert list(p["summaries"]) == list(LABELS)
+        for method in LABELS:
             assert _finite(p["summaries"][method], "pmax_err_pct", "mean_abs")
             assert _finite(p["summaries"][method], "theta_err_deg", "mean_abs")
         assert _finite(p["summaries"]["RAGD"], "pmax_corr")

@@ -7,6 +7,7 @@ import pytest
 from cli_helpers import processed_run
 
 from crankpress.cli import main
+from crankpress.model.estimator import EstimatorKind
 from crankpress.model.workflow import evaluate, load_bundle
 from crankpress.process.dataset import load_cycles
 from crankpress.recording.reader import open_recording
@@ -41,7 +42,7 @@ def test_evaluate_scores_only_unseen_cycles(trained, capsys):
         assert method in out
     assert "mean abs IMEP err %" in out and "mean abs MFB50 err deg" in out
     summaries, _ = evaluate(load_bundle(trained / "m.json"), cs)
-    assert summaries["average cycle"]["pmax_err_pct"]["mean_abs"] > 2  # it carries no cycle information
+    assert summaries[EstimatorKind.AVERAGE_CYCLE]["pmax_err_pct"]["mean_abs"] > 2  # it carries no cycle information
 
 
 def test_predict_writes_reconstruction(trained):
@@ -58,7 +59,7 @@ def test_predict_writes_reconstruction(trained):
     # the reconstruction's net IMEP and MFB50, those `evaluate` scores
     imep = np.array([c.imep_net_bar for c in cycles]).reshape(len(cs), 3)
     mfb50 = np.array([c.mfb50_deg for c in cycles]).reshape(len(cs), 3)
-    errors = evaluate(load_bundle(trained / "m.json"), cs)[1]["RAGD"]
+    errors = evaluate(load_bundle(trained / "m.json"), cs)[1][EstimatorKind.RAGD]
     assert np.all(np.isfinite(imep)) and np.array_equal(imep, errors.imep_pred_bar)
     assert np.array_equal(mfb50, errors.mfb50_pred_deg, equal_nan=True)
     assert abs(pred[0].time_s - cs.time_s[0]) < 1e-12

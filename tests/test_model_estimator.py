@@ -16,7 +16,7 @@ from crankpress.model.baselines import (
     PhysicalInverse,
     TeacherForced,
 )
-from crankpress.model.estimator import CyclePosition, Estimator, estimator_kinds
+from crankpress.model.estimator import CyclePosition, Estimator, EstimatorKind, estimator_kinds
 from crankpress.model.evaluate import cycle_errors, summarise
 from crankpress.model.io import BUNDLE_LAYOUT, FORMAT
 from crankpress.model.narx import NarxConfig
@@ -37,7 +37,8 @@ SMALL = NarxConfig(n_inputs=1, input_delay=3, output_delay=3, n_hidden=5)
 CFG = RagdConfig(n_epochs=4, cycles_per_epoch=2, seed=2)
 SPC = 720
 #: The estimators of the first release (the slots of the bundle layout).
-OLD_METHODS = ("RAGD", "teacher forced", "physical inverse", "average cycle")
+K = EstimatorKind
+OLD_METHODS = (K.RAGD, K.TEACHER_FORCED, K.PHYSICAL_INVERSE, K.AVERAGE_CYCLE)
 #: Every estimator of a bundle, and RAGD learning on the lagged inverse.
 FITTED = (*METHODS, "RAGD on prior")
 
@@ -50,10 +51,10 @@ def data():
 @pytest.fixture(scope="module")
 def fitted(data):
     u, d = data
-    ests = {"RAGD": RagdEstimator(SMALL, CFG), "teacher forced": TeacherForced(SMALL, CFG),
-            "physical inverse": PhysicalInverse(), "average cycle": AverageCycle(),
-            "inverse model": InverseModel(omega_index=None, alpha_index=0),
-            "lagged inverse": LaggedInverse(omega_index=None, alpha_index=0),
+    ests = {K.RAGD: RagdEstimator(SMALL, CFG), K.TEACHER_FORCED: TeacherForced(SMALL, CFG),
+            K.PHYSICAL_INVERSE: PhysicalInverse(), K.AVERAGE_CYCLE: AverageCycle(),
+            K.INVERSE_MODEL: InverseModel(omega_index=None, alpha_index=0),
+            K.LAGGED_INVERSE: LaggedInverse(omega_index=None, alpha_index=0),
             "RAGD on prior": RagdEstimator(SMALL, CFG, prior=LaggedInverse(omega_index=None, alpha_index=0))}
     return {name: est.fit(u[:4], d[:4], u[4:6], d[4:6]) for name, est in ests.items()}
 
@@ -118,7 +119,7 @@ def test_stream_state_is_not_modified(fitted, data):
 def test_streams_start_mid_cycle_at_the_right_angle(fitted, data):
     """A baseline resumed at sample 300 of a cycle gives that cycle's samples 300 on."""
     u, _ = data
-    for name in ("physical inverse", "average cycle"):
+    for name in (K.PHYSICAL_INVERSE, K.AVERAGE_CYCLE):
         est = fitted[name]
         whole = est.predict(u[6:7])[0]
         _, p = est.predict_stream(CyclePosition(300), u[6, 300:])
@@ -156,10 +157,10 @@ def test_fit_matches_the_trainer_functions(fitted, data):
     u, d = data
     ragd = train_ragd(u[:4], d[:4], u[4:6], d[4:6], CFG, SMALL)
     tf = train_teacher_forced(u[:4], d[:4], u[4:6], d[4:6], CFG, SMALL)
-    assert np.array_equal(fitted["RAGD"].model.W, ragd.model.W)
-    assert np.array_equal(fitted["teacher forced"].model.V, tf.model.V)
+    assert np.array_equal(fitted[K.RAGD].model.W, ragd.model.W)
+    assert np.array_equal(fitted[K.TEACHER_FORCED].model.V, tf.model.V)
     assert not np.array_equal(ragd.model.W, tf.model.W)
-    assert fitted["RAGD"].result.best_epoch == ragd.best_epoch
+    assert fitted[K.RAGD].result.best_epoch == ragd.best_epoch
 
 
 # ---- bundles ---------------------------------------------------------------------------
@@ -184,12 +185,12 @@ def test_bundle_loops_over_its_estimators(bundle):
     cs, b = bundle
     assert tuple(b.estimators) == METHODS
     assert list(b.curves) == ["RAGD", "ragd_best_epoch", "teacher forced", "teacher_forced_best_epoch"]
-    assert len(b.curves["RAGD"]["val_rmse_bar"]) == CFG.n_epochs
+    assert len(b.curves_of(K.RAGD)["val_rmse_bar"]) == CFG.n_epochs
     summaries, per_cycle = evaluate(b, cs, np.arange(6, 10))
     assert tuple(summaries) == METHODS
-    assert per_cycle["RAGD"].pmax_err_pct.shape == (4, 3)
+    assert per_cycle[K.RAGD].pmax_err_pct.shape == (4, 3)
     # the average cycle carries no cycle information: its Pmax error is at least a few %
-    assert summaries["average cycle"]["pmax_err_pct"]["mean_abs"] > 1.0
+    assert summaries[K.AVERAGE_CYCLE]["pmax_err_pct"]["mean_abs"] > 1.0
 
 
 def test_bundle_files_round_trip_with_the_old_layout(bundle, tmp_path):
@@ -257,15 +258,15 @@ def _write_old_bundle(folder, *, with_baselines=True):
 def test_old_bundle_files_still_load(tmp_path, with_baselines):
     weights, phys, avg = _write_old_bundle(tmp_path, with_baselines=with_baselines)
     b = load_bundle(tmp_path / "m.json")
-    want = OLD_METHODS if with_baselines else ("RAGD", "average cycle")
+    want = OLD_METHODS if with_baselines else (K.RAGD, K.AVERAGE_CYCLE)
     assert tuple(b.estimators) == want
     assert b.inputs == ("alpha",) and b.provenance == {"recording": "old.mcap", "train_cycles": [0, 1]}
     assert np.array_equal(b.model.W, weights["ragd"][0]) and np.array_equal(b.model.V, weights["ragd"][1])
     assert b.curves["ragd_best_epoch"] == 2
-    assert np.array_equal(b.estimators["average cycle"].mean_cycle_bar, avg)
+    assert np.array_equal(b.estimators[K.AVERAGE_CYCLE].mean_cycle_bar, avg)
     if with_baselines:
-        assert np.array_equal(b.estimators["teacher forced"].model.W, weights["teacher_forced"][0])
-        inv = b.estimators["physical inverse"]
+        assert np.array_equal(b.estimators[K.TEACHER_FORCED].model.W, weights["teacher_forced"][0])
+        inv = b.estimators[K.PHYSICAL_INVERSE]
         assert (inv.inertia_kg_m2, inv.p0_bar, inv.eps_fractions) == (0.12, 0.9, (0.02, 0.05, 0.1))
     u = np.random.default_rng(1).standard_normal((2, SPC, 1)) * 300.0
     for name, est in b.estimators.items():
@@ -290,13 +291,13 @@ def test_epoch_selection_scores_on_the_datas_own_grid(data):
     split = Split(np.arange(4), np.arange(4, 6), np.arange(6, 10))
     narx = NarxConfig(n_inputs=1, input_delay=3, output_delay=3, n_hidden=5, input_names=("alpha_rad_s2",))
     b = train_bundle(cs, ("alpha",), split, narx=narx, ragd=CFG, baselines=False)
-    cfg = b.estimators["RAGD"].config
+    cfg = b.estimators[K.RAGD].config
     assert (cfg.step_deg, cfg.theta0_deg, cfg.window_deg) == (2.0, CYCLE_START_DEG, 240.0)
     best = b.curves["ragd_best_epoch"]
-    p_val = b.estimators["RAGD"].predict(u2[4:6])
+    p_val = b.estimators[K.RAGD].predict(u2[4:6])
     s = summarise(cycle_errors(p_val, d2[4:6], CYCLE_START_DEG, 2.0))
-    assert b.curves["RAGD"]["val_theta_abs_deg"][best - 1] == pytest.approx(s["theta_err_deg"]["mean_abs"], rel=1e-9)
-    assert b.curves["RAGD"]["val_pmax_abs_pct"][best - 1] == pytest.approx(s["pmax_err_pct"]["mean_abs"], rel=1e-9)
+    assert b.curves_of()["val_theta_abs_deg"][best - 1] == pytest.approx(s["theta_err_deg"]["mean_abs"], rel=1e-9)
+    assert b.curves_of()["val_pmax_abs_pct"][best - 1] == pytest.approx(s["pmax_err_pct"]["mean_abs"], rel=1e-9)
     # on a 1-deg reading of the same trace the angle figure would be half: the test can tell
     s1 = summarise(cycle_errors(p_val, d2[4:6], CYCLE_START_DEG, 1.0))
     assert abs(s1["theta_err_deg"]["mean_abs"] - s["theta_err_deg"]["mean_abs"]) > 1e-6

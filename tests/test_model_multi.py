@@ -21,6 +21,7 @@ from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
+from crankpress.model.estimator import EstimatorKind
 from crankpress.model.multi import SPEED_MARGIN, multi_split
 from crankpress.model.narx import NarxConfig, predict_closed_loop
 from crankpress.model.ragd import RagdConfig
@@ -60,12 +61,12 @@ def model(points):
     return d / "m.json"
 
 
-def _table_row(text: str, header: str, method: str = "RAGD") -> list:
+def _table_row(text: str, header: str, method=EstimatorKind.RAGD) -> list:
     """Numbers of ``method``'s row in the table printed after the line starting ``header``."""
     lines = text.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(header))
-    row = next(line for line in lines[start + 1:] if line.strip().startswith(method))
-    return [float(v) for v in row.strip()[len(method):].split()]
+    row = next(line for line in lines[start + 1:] if line.strip().startswith(method.label))
+    return [float(v) for v in row.strip()[len(method.label):].split()]
 
 
 def test_split_per_recording_interleaved_blocks_and_holdout(points, model):
@@ -97,16 +98,16 @@ def test_split_per_recording_interleaved_blocks_and_holdout(points, model):
     narx = NarxConfig(n_inputs=2, n_hidden=4, input_names=("alpha_rad_s2", "omega_rad_s"))
     ragd = RagdConfig(n_epochs=6, cycles_per_epoch=BLOCK, theta0_deg=cycle_theta0_deg(ms.cycles))
     again = train_bundle(ms.cycles, ("alpha", "omega"), ms.split, narx=narx, ragd=ragd, baselines=False,
-                         scaling=sc, prior="lagged")
+                         scaling=sc, prior=EstimatorKind.LAGGED_INVERSE)
     assert np.array_equal(again.model.W, bundle.model.W) and np.array_equal(again.model.V, bundle.model.V)
     # several recordings: RAGD learns on the lagged inverse (--prior auto), stored in the main file
     doc = json.loads(model.read_text())
     assert doc["format"] == "crankpress.narx/2" and doc["prior"]["kind"] == "lagged_inverse"
     assert prov["prior"] == "lagged_inverse"
-    prior = bundle.estimators["RAGD"].prior
-    assert np.array_equal(prior.coef, again.estimators["RAGD"].prior.coef)
+    prior = bundle.estimators[EstimatorKind.RAGD].prior
+    assert np.array_equal(prior.coef, again.estimators[EstimatorKind.RAGD].prior.coef)
     u = input_arrays(ms.cycles, ("alpha", "omega"))[ms.split.val]
-    assert np.array_equal(bundle.estimators["RAGD"].predict(u),
+    assert np.array_equal(bundle.estimators[EstimatorKind.RAGD].predict(u),
                           prior.predict(u) + predict_closed_loop(bundle.model, u))
 
 
@@ -135,9 +136,9 @@ def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, cap
     s_t1, e_t1 = evaluate(bundle, t1, np.arange(N_TRAIN + N_VAL, len(t1)))  # unseen: after train + val
     for head, s in (("m.json on inside", s_in), ("m.json on t1", s_t1)):
         row = _table_row(cap.out, head)
-        assert row[0] == pytest.approx(s["RAGD"]["pmax_err_pct"]["mean_abs"], abs=0.006)
-        assert row[3] == pytest.approx(s["RAGD"]["theta_err_deg"]["mean_abs"], abs=0.006)
-    for method in ("RAGD", "average cycle"):
+        assert row[0] == pytest.approx(s[EstimatorKind.RAGD]["pmax_err_pct"]["mean_abs"], abs=0.006)
+        assert row[3] == pytest.approx(s[EstimatorKind.RAGD]["theta_err_deg"]["mean_abs"], abs=0.006)
+    for method in (EstimatorKind.RAGD, EstimatorKind.AVERAGE_CYCLE):
         err = np.concatenate([e_in[method].pmax_err_pct.ravel(), e_t1[method].pmax_err_pct.ravel()])
         theta = np.concatenate([e_in[method].theta_err_deg.ravel(), e_t1[method].theta_err_deg.ravel()])
         row = _table_row(cap.out, "pooled", method)
@@ -187,7 +188,7 @@ def test_one_recording_is_todays_protocol_and_old_models_still_load(points, caps
     ragd = RagdConfig(n_epochs=6, cycles_per_epoch=BLOCK, theta0_deg=cycle_theta0_deg(cs))
     ref = train_bundle(cs, ("alpha", "omega"), Split.sequential(len(cs), N_TRAIN, N_VAL, GAP), narx=narx, ragd=ragd)
     got = load_bundle(stem.with_suffix(".json"))
-    for name in ("RAGD", "teacher forced"):
+    for name in (EstimatorKind.RAGD, EstimatorKind.TEACHER_FORCED):
         m1, m2 = ref.estimators[name].model, got.estimators[name].model
         assert np.array_equal(m1.W, m2.W) and np.array_equal(m1.V, m2.V)
         assert m1.scaling.to_dict() == m2.scaling.to_dict()  # unit-std scaling, as before
@@ -261,8 +262,8 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     assert f"m.json on inside_p.mcap (1200 rpm, 14 Nm): {len(cs)} all cycles" in cap.out
     bundle = load_bundle(tmp_path / "m.json")
     s, _ = evaluate(bundle, cs)
-    assert _table_row(cap.out, "m.json on inside")[0] == pytest.approx(s["RAGD"]["pmax_err_pct"]["mean_abs"],
-                                                                       abs=0.006)
+    want = s[EstimatorKind.RAGD]["pmax_err_pct"]["mean_abs"]
+    assert _table_row(cap.out, "m.json on inside")[0] == pytest.approx(want, abs=0.006)
     v = bundle.provenance["validity"]
     assert v["engine"]["tdc_offset_deg"] == INDEX_DEG
     assert v["engine"]["bore_m"] == pytest.approx(ENGINE["bore_m"], rel=1e-12)

@@ -13,10 +13,11 @@ import pytest
 from synth_helpers import synthetic_cycles
 
 from crankpress.model.baselines import LaggedInverse
+from crankpress.model.estimator import EstimatorKind
 from crankpress.model.io import FORMAT_PRIOR, ModelFileError, load_model
 from crankpress.model.narx import NarxConfig, Scaling, predict_closed_loop
 from crankpress.model.ragd import RagdConfig, RagdEstimator, train_narx
-from crankpress.model.workflow import PRIORS, Bundle, load_bundle, make_prior, save_bundle
+from crankpress.model.workflow import PRIORS, Bundle, load_bundle, make_prior, parse_prior, prior_cli, save_bundle
 
 SPC = 720
 LAGS = (3.0, 6.0, 10.0, 15.0, 20.0)
@@ -136,12 +137,12 @@ def test_a_scaling_given_keeps_its_inputs_and_takes_the_residuals_target(data):
 
 def test_a_bundle_on_a_prior_round_trips_and_old_readers_refuse_it(data, on_prior, tmp_path):
     u, d = data
-    b = Bundle({"RAGD": on_prior}, ("alpha",), {}, {"recording": "synthetic"})
+    b = Bundle({EstimatorKind.RAGD: on_prior}, ("alpha",), {}, {"recording": "synthetic"})
     main = save_bundle(tmp_path / "m", b)
     doc = json.loads(main.read_text())
     assert doc["format"] == FORMAT_PRIOR and doc["prior"]["kind"] == "lagged_inverse"
     back = load_bundle(main)
-    assert np.array_equal(back.estimators["RAGD"].predict(u[6:]), on_prior.predict(u[6:]))
+    assert np.array_equal(back.estimators[EstimatorKind.RAGD].predict(u[6:]), on_prior.predict(u[6:]))
     with pytest.raises(ModelFileError, match="load_bundle"):
         load_model(main)  # the network alone would silently drop the prior
     for damage in ({"kind": "ragd"}, "lagged", {"kind": "nonsense"}):
@@ -157,11 +158,16 @@ def test_a_bundle_on_a_prior_round_trips_and_old_readers_refuse_it(data, on_prio
 
 
 def test_priors_by_name():
-    assert set(PRIORS) == {"none", "lagged"}
-    assert make_prior("none", ("alpha", "omega"), 1.0) is None
-    p = make_prior("lagged", ("alpha", "omega"), 2.0)
+    assert set(PRIORS) == {None, EstimatorKind.LAGGED_INVERSE}
+    assert make_prior(None, ("alpha", "omega"), 1.0) is None
+    p = make_prior(EstimatorKind.LAGGED_INVERSE, ("alpha", "omega"), 2.0)
     assert isinstance(p, LaggedInverse) and (p.alpha_index, p.omega_index, p.step_deg) == (0, 1, 2.0)
     with pytest.raises(ValueError, match="choose from none, lagged"):
         make_prior("cubic", ("alpha",), 1.0)
     with pytest.raises(ValueError, match="needs omega or alpha"):
-        make_prior("lagged", ("phase_sin",), 1.0)
+        make_prior(EstimatorKind.LAGGED_INVERSE, ("phase_sin",), 1.0)
+    assert parse_prior("lagged") is EstimatorKind.LAGGED_INVERSE and parse_prior("none") is None
+    assert [prior_cli(p) for p in PRIORS] == ["none", "lagged"]
+    for other in ("lagged_inverse", "lagged inverse", "cubic"):  # one spelling on the command line
+        with pytest.raises(ValueError, match="choose from none, lagged"):
+            parse_prior(other)

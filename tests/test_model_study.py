@@ -22,6 +22,9 @@ from crankpress.study import (
     why_not_met,
 )
 
+#: How the results files name the estimators (their labels), in table order.
+LABELS = tuple(k.label for k in METHODS)
+
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
@@ -60,10 +63,10 @@ def test_report_has_every_row_and_method(report):
     assert {r[2] for r in rows if r[0] == MULTI[1]} == \
         {f"{p[0]:g} rpm {p[1]:g} Nm" for p in (*s.grid_test_points, *s.grid_points)}
     for r in rows:  # four methods beside each other, RAGD figures finite
-        assert len(r) == 4 + len(METHODS)
+        assert len(r) == 4 + len(LABELS)
         ragd = [float(x) for x in r[4].split(" / ") if x != "-"]
         assert len(ragd) >= 2 and all(math.isfinite(v) for v in ragd)
-    for m in METHODS:
+    for m in LABELS:
         assert f"| {m} |" in text
     for heading in ("## Acceptance", "## Seed-to-seed spread", "## The paper's figures", "## Settings"):
         assert heading in text
@@ -76,11 +79,11 @@ def test_full_tables_are_finite(report):
     n = 0
     for line in full.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        if cells and cells[0] in METHODS:
+        if cells and cells[0] in LABELS:
             n += 1
             nums = [float(c) for c in cells[1:] if c != "-"]
             assert len(nums) >= 7 and all(math.isfinite(v) for v in nums)
-    assert n == len(METHODS) * sum(len(j.tests) for j in plan(StudySettings.quick_settings())
+    assert n == len(LABELS) * sum(len(j.tests) for j in plan(StudySettings.quick_settings())
                                    if j.seed == 0 and j.engine == "default")
 
 
@@ -88,7 +91,7 @@ def test_seed_spread_and_raw_numbers(report):
     d, text, raw = report
     s = StudySettings.quick_settings()
     spread = _table_rows(text, "## Seed-to-seed spread")
-    assert len(spread) == len(KEY_ROWS) * len(METHODS)
+    assert len(spread) == len(KEY_ROWS) * len(LABELS)
     assert re.search(r"\d+\.\d+ \(\d+\.\d+ \.\. \d+\.\d+\)", text)
     assert len(raw["results"]) == len(plan(s))
     assert all(r["stability"]["all_finite"] for r in raw["results"])
@@ -172,7 +175,7 @@ def test_issue16_acceptance_rows_follow_the_numbers(report):
     multi_b = next(r for r in bad["results"] if r["job"]["key"] == "multi" and r["job"]["engine"] == "b")
     multi_b["results"][0]["summaries"]["RAGD"]["theta_err_deg"]["mean_abs"] = 99.0
     lost = beaten_by(bad, "b")
-    assert len(lost) == 2 and {x[5] for x in lost} == {"average cycle", "inverse model"}
+    assert len(lost) == 2 and {x.baseline for x in lost} == {"average cycle", "inverse model"}
     assert [ok for _, _, ok in map_acceptance(bad)].count(False) == 2  # the inside point and the comparison
 
 
