@@ -38,6 +38,7 @@ from crankpress.acquire.capture import record  # noqa: E402
 from crankpress.acquire.sim.config import SimConfig  # noqa: E402
 from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
 from crankpress.cli import main  # noqa: E402
+from crankpress.model.estimator import EstimatorKind  # noqa: E402
 from crankpress.model.workflow import evaluate, load_bundle  # noqa: E402
 from crankpress.process.dataset import load_cycles  # noqa: E402
 from crankpress.recording.reader import open_recording  # noqa: E402
@@ -60,7 +61,7 @@ FOUR = SimConfig().replace(engine={"bore_m": 0.0805, "stroke_m": 0.0882, "conrod
 CASES = {"bed3": (TRAINED, UNSEEN), "four": (((1200, 15), (1200, 30), (2200, 15), (2200, 30)), (1700, 22))}
 CYCLES, N_TRAIN, N_VAL = 80, 30, 10
 SEEDS = (0, 1, 2)
-METHODS = ("RAGD", "lagged inverse", "inverse model", "average cycle")
+METHODS = (EstimatorKind.RAGD, EstimatorKind.LAGGED_INVERSE, EstimatorKind.INVERSE_MODEL, EstimatorKind.AVERAGE_CYCLE)
 
 
 def _mapping(rpm, nm) -> str:
@@ -144,12 +145,12 @@ def run(engine: str) -> None:
             bundle = load_bundle(path)
             unseen, _ = evaluate(bundle, sets[unseen_point])
             trained = [evaluate(bundle, sets[p], np.arange(N_TRAIN + N_VAL, len(sets[p])))[0] for p in trained_points]
-            methods = METHODS if (prior, seed) == ("lagged", SEEDS[0]) else ("RAGD",)
+            methods = METHODS if (prior, seed) == ("lagged", SEEDS[0]) else (EstimatorKind.RAGD,)
             for m in methods:
                 u = _figures(unseen[m])
                 t = np.array([_figures(s[m]) for s in trained])
                 lo, hi = t.min(axis=0), t.max(axis=0)
-                label = "RAGD" if m == "RAGD" else f"{m} (baseline)"
+                label = m.label if m is EstimatorKind.RAGD else f"{m.label} (baseline)"
                 print(f"| {prior} | {seed} | {label} | {u[0]:.2f} / {u[1]:.2f} / {u[2]:.1f} | "
                       f"{lo[0]:.2f}-{hi[0]:.2f} / {lo[1]:.2f}-{hi[1]:.2f} / {lo[2]:.1f}-{hi[2]:.1f} |")
     print(f"\n{time.perf_counter() - t0:.0f} s\n")

@@ -11,7 +11,8 @@
    table with the paper's figures for comparison;
 6. train the multi-condition model exactly as ``crankpress study`` trains its "multi" job
    (1000/10, 1000/20, 2000/10, 2000/20: 30 training and 10 validation cycles each,
-   velocity scaled by the mean speed; :func:`crankpress.study.multi_condition_data`) and
+   velocity scaled by the mean speed; :func:`crankpress.study.job_settings`, trained by
+   :func:`crankpress.model.workflow.train_recordings`) and
    score it at the unseen 1500 rpm 15 Nm, inside the trained range, beside the baselines
    and the single-point model there, and on the unseen cycles of its trained points
    (``--no-multi`` leaves this step out);
