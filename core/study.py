@@ -41,7 +41,7 @@ import numpy as np
 
 from .model.estimator import EstimatorKind
 from .model.evaluate import cycle_errors, summarise
-from .model.workflow import METHODS, TrainSettings, cycle_theta0_deg, evaluate, parse_prior, train_recordings
+from .model.workflow import METHODS, NO_PRIOR, TrainSettings, cycle_theta0_deg, evaluate, parse_prior, train_recordings
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
            "job_settings", "Lost", "Criterion"]
@@ -980,7 +980,7 @@ def write_report(study) -> str:
                  + ") on each simulated engine, for every weight seed"
                  + ("; RAGD learns on the lagged inverse as its prior (the network models what the linear map "
                     "misses), and the lagged inverse alone is scored beside it"
-                    if s.get("grid_prior", "none") != "none" else "")
+                    if s.get("grid_prior", NO_PRIOR) != NO_PRIOR else "")
                  + "; the tables per engine are under *The multi-condition model on every engine*.\n")
         L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
         for row in rows16:
@@ -1103,7 +1103,7 @@ def write_report(study) -> str:
              + ("RAGD learns on a prior: the lagged inverse is fitted on the same training cycles (its ridge per "
                 "angle chosen on the validation cycles), the network learns the residual (its target scaled by "
                 "the residual's std), the reconstruction is their sum and the epoch is chosen on that sum. "
-                if s.get("grid_prior", "none") != "none" else "")
+                if s.get("grid_prior", NO_PRIOR) != NO_PRIOR else "")
              + f"Weight seeds {', '.join(map(str, _grid_seeds(s)))}, "
                f"all on simulator seed {GRID_DATA_SEED}'s recordings. The same model and protocol on every "
                f"engine of `--engines` ({', '.join(_engines(s))}); every engine has its own coast-down, encoder "

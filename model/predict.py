@@ -60,9 +60,10 @@ def predicted_blocks(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD):
         for c in range(m.pmax_pred_bar.shape[1]):
             tdc = CYCLE_DEG * int(k) + cs.firing_tdc_deg[c]
             yield PREDICTED_CYCLES_TOPIC, B.CycleMetrics(
-                int(k), cs.cylinders[c], tdc, float(m.pmax_pred_bar[i, c]), float(m.theta_pred_deg[i, c]),
-                float(m.imep_pred_bar[i, c]), nan, nan, nan, float(m.mfb50_pred_deg[i, c]), nan, t0,
-                label_of(method))
+                cycle=int(k), cylinder=cs.cylinders[c], firing_tdc_deg=tdc, pmax_bar=float(m.pmax_pred_bar[i, c]),
+                theta_pmax_deg=float(m.theta_pred_deg[i, c]), imep_net_bar=float(m.imep_pred_bar[i, c]),
+                imep_gross_bar=nan, pmep_bar=nan, mfb10_deg=nan, mfb50_deg=float(m.mfb50_pred_deg[i, c]),
+                mfb90_deg=nan, time_s=t0, source=label_of(method))
 
 
 def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None,
