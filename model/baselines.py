@@ -26,7 +26,7 @@ import numpy as np
 
 from crankpress.conventions import CYCLE_DEG, CYCLE_START_DEG, PA_PER_BAR
 from crankpress.engine import EngineGeometry
-from crankpress.model.estimator import CyclePosition
+from crankpress.model.estimator import CyclePosition, EstimatorKind
 from crankpress.model.evaluate import MSE_WINDOW_DEG
 from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_narx
 
@@ -41,7 +41,7 @@ class TeacherForced(RagdEstimator):
     trainer, rates, epochs and closed-loop epoch selection).
     """
 
-    kind: ClassVar[str] = "teacher_forced"
+    kind: ClassVar[str] = EstimatorKind.TEACHER_FORCED.value
     teacher_forced: ClassVar[bool] = True
 
 
@@ -61,7 +61,7 @@ def train_teacher_forced(u_train, d_train, u_val, d_val, config: RagdConfig | No
 class AverageCycle:
     """The training set's average cycle, repeated for every predicted cycle."""
 
-    kind: ClassVar[str] = "average_cycle"
+    kind: ClassVar[str] = EstimatorKind.AVERAGE_CYCLE.value
 
     mean_cycle_bar: np.ndarray | None = None
 
@@ -119,7 +119,7 @@ class PhysicalInverse:
         Candidate regularisation levels.
     """
 
-    kind: ClassVar[str] = "physical_inverse"
+    kind: ClassVar[str] = EstimatorKind.PHYSICAL_INVERSE.value
 
     geometry: EngineGeometry | None = None
     input_index: int = 0
@@ -275,7 +275,7 @@ class InverseModel:
         Bound of the mapped inputs (limits extrapolation outside the trained range).
     """
 
-    kind: ClassVar[str] = "inverse_model"
+    kind: ClassVar[str] = EstimatorKind.INVERSE_MODEL.value
 
     omega_index: int | None = 1
     alpha_index: int | None = 0
@@ -521,7 +521,7 @@ class LaggedInverse(InverseModel):
     Others as :class:`InverseModel`.
     """
 
-    kind: ClassVar[str] = "lagged_inverse"
+    kind: ClassVar[str] = EstimatorKind.LAGGED_INVERSE.value
 
     orders: tuple = (1,)
     window_degs: tuple = (1.0,)

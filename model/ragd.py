@@ -39,6 +39,7 @@ import numpy as np
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.model import kernels as K
 from crankpress.model import narx as N
+from crankpress.model.estimator import EstimatorKind
 from crankpress.model.evaluate import cycle_errors, summarise
 from crankpress.model.io import FORMAT, FORMAT_PRIOR, ModelFileError, model_document, model_from_document
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling, init_weights, initial_state, predict_scaled
@@ -331,7 +332,7 @@ class RagdEstimator:
         The last :meth:`fit` (curves, best epoch, final online weights); ``None`` when loaded.
     """
 
-    kind: ClassVar[str] = "ragd"
+    kind: ClassVar[str] = EstimatorKind.RAGD.value
     #: Feed back the measured target during training (the teacher-forced baseline).
     teacher_forced: ClassVar[bool] = False
 
