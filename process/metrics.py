@@ -11,20 +11,23 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 * ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
   -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
   ``sum p dV / V_s`` on the fine grid, the same rule as the simulator's truth;
-* ``mfb10/50/90_deg`` and ``heat_j`` from the apparent heat release
-  (:mod:`.heat_release`) over ``hr_window_deg``.
+* ``mfb10/50/90_deg`` and ``heat_j`` from the single-zone apparent heat release
+  ``dQ = n/(n-1) p dV + 1/(n-1) V dp`` (trapezoidal, ``polytropic_n``) over ``hr_window_deg``.
+
+One numba pass computes all nine (:func:`cycle_metrics_array`, :func:`grid_metrics`); the
+readable NumPy definitions they are tested against live in the tests
+(``tests/helpers/oracles_process.py``).
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, make_dataclass
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from numpy.typing import ArrayLike
 
 from ..engine import EngineGeometry
 from ..recording.blocks import CycleMetrics
@@ -32,8 +35,7 @@ from ..recording.blocks import CycleMetrics
 if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
 
-__all__ = ["MetricsConfig", "CycleFigures", "FIGURES", "cycle_metrics", "cycle_metrics_array", "grid_metrics",
-           "pmax_refined", "imep_bar", "point_statistics"]
+__all__ = ["MetricsConfig", "FIGURES", "cycle_metrics_array", "grid_metrics"]
 
 
 @dataclass(frozen=True)
@@ -53,54 +55,6 @@ class MetricsConfig:
 FIGURES = tuple(f.name for f in fields(CycleMetrics)
                 if f.name not in ("cycle", "cylinder", "firing_tdc_deg", "time_s", "source")) + ("heat_j",)
 
-CycleFigures = make_dataclass(
-    "CycleFigures", [("cycle", int), ("cylinder", int), *((name, float) for name in FIGURES)], frozen=True,
-    namespace={"__doc__": """The nine figures of one cylinder cycle as :func:`cycle_metrics` computes them.
-
-    ``CycleFigures(cycle, cylinder, *FIGURES)``. Not a recorded block: the pipeline writes
-    :class:`crankpress.recording.blocks.CycleMetrics` (which adds the firing TDC and the
-    time, and leaves out ``heat_j``) from the rows of :func:`cycle_metrics_array`.
-    """})
-CycleFigures.__module__ = __name__
-
-
-def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
-                 half_width_deg: float = 8.0, degree: int = 4) -> tuple[float, float]:
-    """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
-
-    Parameters
-    ----------
-    theta_deg, p_bar : ndarray (n,)
-        Uniform angle grid (deg) and pressure (bar).
-    """
-    th = np.asarray(theta_deg, dtype=np.float64)
-    p = np.asarray(p_bar, dtype=np.float64)
-    ia, ib = np.searchsorted(th, search_deg)
-    i = ia + int(np.argmax(p[ia:ib]))
-    step = th[1] - th[0]
-    h = max(1, int(round(half_width_deg / step)))
-    lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
-    x = th[lo:hi] - th[i]
-    coef = np.polyfit(x / half_width_deg, p[lo:hi], degree)
-    # vertex: the stationary point of the fitted polynomial nearest the top sample
-    roots = np.roots(np.polyder(coef))
-    roots = roots[np.isreal(roots)].real
-    roots = roots[np.abs(roots) <= 1.0]
-    if roots.size == 0:
-        return float(p[i]), float(th[i])
-    u = roots[np.argmax(np.polyval(coef, roots))]
-    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
-
-
-def imep_bar(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry, lo_deg: float = -360.0,
-             hi_deg: float = 360.0) -> float:
-    """Indicated mean effective pressure between two local angles, bar (trapezoidal)."""
-    th = np.asarray(theta_local_deg, dtype=np.float64)
-    i0 = int(np.searchsorted(th, lo_deg - 1e-9))
-    i1 = int(np.searchsorted(th, hi_deg + 1e-9))
-    th, p = th[i0:i1], np.asarray(p_bar, dtype=np.float64)[i0:i1]
-    dv = np.diff(geometry.cylinder_volume_m3(th))
-    return float(np.sum(0.5 * (p[1:] + p[:-1]) * dv) / geometry.swept_volume_m3)
 
 
 @functools.lru_cache(maxsize=16)
@@ -376,24 +330,6 @@ def _grid_of(th: np.ndarray) -> tuple:
     return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
 
 
-def cycle_metrics(cc: CylinderCycle, geometry: EngineGeometry,
-                  config: MetricsConfig | None = None) -> CycleFigures:  # type: ignore[valid-type]  # a make_dataclass
-    """Figures of one :class:`~crankpress.process.cycles.CylinderCycle` (numba kernel).
-
-    The same definitions as :func:`pmax_refined`, :func:`imep_bar` and
-    :func:`~crankpress.process.heat_release.apparent_heat_release_j` (the readable NumPy
-    references the tests compare against), computed in one pass.
-    """
-    cfg = config if config is not None else MetricsConfig()
-    theta0, step, n = _grid_of(cc.theta_local_deg)
-    p = cc.p_bar
-    if p.dtype != np.float64 or not p.flags.c_contiguous:
-        p = np.ascontiguousarray(p, dtype=np.float64)
-    out = np.empty(9)
-    _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
-    return CycleFigures(cc.cycle, cc.cylinder, *out.tolist())
-
-
 @numba.njit(cache=True)
 def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
@@ -413,8 +349,8 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
 
 def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, config: MetricsConfig | None = None,
                         runs: Sequence[tuple[int, np.ndarray]] | None = None) -> np.ndarray:
-    """:func:`cycle_metrics` of many cycles as an array (n_cycles, 9), columns in the
-    order of :class:`CycleFigures` after ``cylinder``; one kernel call per run of cycles
+    """The nine figures of many cylinder cycles as an array (n_cycles, 9), columns in the
+    order of :data:`FIGURES`; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
     outside the runs, or all without them, one call each)."""
     cfg = config if config is not None else MetricsConfig()
@@ -461,37 +397,6 @@ def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometr
     return out
 
 
-#: Per-grid constants of :func:`cycle_metrics` (volume table, window indices), by
+#: Per-grid constants of the metrics kernels (volume table, window indices), by
 #: (geometry, config, theta0, step, n): every cycle of a run shares a few grids.
 _PREPARED: dict = {}
-
-
-def point_statistics(metrics: Sequence[Any]) -> dict:
-    """Test-point statistics of a list of :class:`CycleFigures`.
-
-    Returns
-    -------
-    dict
-        ``{"all": {...}, 1: {...}, 2: {...}, ...}`` per cylinder; each maps
-        ``"<field>_mean"`` and ``"<field>_std"`` for every figure, plus ``n_cycles``,
-        ``cov_imep_net_pct`` and ``cov_pmax_pct`` (100 std / mean).
-    """
-    if not metrics:
-        raise ValueError("point_statistics needs at least one cycle")
-    rows = [asdict(m) for m in metrics]
-    names = [k for k in rows[0] if k not in ("cycle", "cylinder")]
-
-    def stats(sel: list[dict]) -> dict:
-        d: dict[str, float] = {"n_cycles": len(sel)}
-        for f in names:
-            v = np.array([r[f] for r in sel], dtype=np.float64)
-            d[f + "_mean"] = float(np.nanmean(v))
-            d[f + "_std"] = float(np.nanstd(v, ddof=1)) if len(sel) > 1 else 0.0
-        d["cov_imep_net_pct"] = 100.0 * d["imep_net_bar_std"] / d["imep_net_bar_mean"]
-        d["cov_pmax_pct"] = 100.0 * d["pmax_bar_std"] / d["pmax_bar_mean"]
-        return d
-
-    out = {"all": stats(rows)}
-    for c in sorted({r["cylinder"] for r in rows}):
-        out[c] = stats([r for r in rows if r["cylinder"] == c])
-    return out

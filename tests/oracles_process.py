@@ -7,15 +7,19 @@ so that the production modules carry only the code that runs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import asdict, make_dataclass
+from typing import Any
+
 import numpy as np
 import scipy.signal
+from numpy.typing import ArrayLike
 
-from crankpress.conventions import CYCLE_DEG
+from crankpress.conventions import CYCLE_DEG, PA_PER_BAR
 from crankpress.engine import EngineGeometry
 from crankpress.process.edges import EdgeTimes
-from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
 from crankpress.process.interp import lagrange4
-from crankpress.process.metrics import CycleFigures, MetricsConfig, imep_bar, pmax_refined
+from crankpress.process.metrics import FIGURES, MetricsConfig, _cycle_metrics_kernel, _grid_of, _prepared
 from crankpress.process.pressure import _SIXTH
 from crankpress.process.revolutions import (
     GLITCH_RATIO,
@@ -25,6 +29,150 @@ from crankpress.process.revolutions import (
     pending_edges,
 )
 from crankpress.process.state import evolve
+
+# -- readable definitions of the per-cycle figures (the metrics kernel is tested against them) --
+
+CycleFigures = make_dataclass(
+    "CycleFigures", [("cycle", int), ("cylinder", int), *((name, float) for name in FIGURES)], frozen=True,
+    namespace={"__doc__": """The nine figures of one cylinder cycle as the tests compare them.
+
+    ``CycleFigures(cycle, cylinder, *FIGURES)``. Not a recorded block: the pipeline writes
+    :class:`crankpress.recording.blocks.CycleMetrics` (which adds the firing TDC and the
+    time, and leaves out ``heat_j``) from the rows of :func:`cycle_metrics_array`.
+    """})
+CycleFigures.__module__ = __name__
+
+
+def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
+                 half_width_deg: float = 8.0, degree: int = 4) -> tuple[float, float]:
+    """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
+
+    Parameters
+    ----------
+    theta_deg, p_bar : ndarray (n,)
+        Uniform angle grid (deg) and pressure (bar).
+    """
+    th = np.asarray(theta_deg, dtype=np.float64)
+    p = np.asarray(p_bar, dtype=np.float64)
+    ia, ib = np.searchsorted(th, search_deg)
+    i = ia + int(np.argmax(p[ia:ib]))
+    step = th[1] - th[0]
+    h = max(1, int(round(half_width_deg / step)))
+    lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
+    x = th[lo:hi] - th[i]
+    coef = np.polyfit(x / half_width_deg, p[lo:hi], degree)
+    # vertex: the stationary point of the fitted polynomial nearest the top sample
+    roots = np.roots(np.polyder(coef))
+    roots = roots[np.isreal(roots)].real
+    roots = roots[np.abs(roots) <= 1.0]
+    if roots.size == 0:
+        return float(p[i]), float(th[i])
+    u = roots[np.argmax(np.polyval(coef, roots))]
+    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
+
+
+def imep_bar(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry, lo_deg: float = -360.0,
+             hi_deg: float = 360.0) -> float:
+    """Indicated mean effective pressure between two local angles, bar (trapezoidal)."""
+    th = np.asarray(theta_local_deg, dtype=np.float64)
+    i0 = int(np.searchsorted(th, lo_deg - 1e-9))
+    i1 = int(np.searchsorted(th, hi_deg + 1e-9))
+    th, p = th[i0:i1], np.asarray(p_bar, dtype=np.float64)[i0:i1]
+    dv = np.diff(geometry.cylinder_volume_m3(th))
+    return float(np.sum(0.5 * (p[1:] + p[:-1]) * dv) / geometry.swept_volume_m3)
+
+
+def apparent_heat_release_j(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry,
+                            polytropic_n: float = 1.30) -> np.ndarray:
+    """Cumulative apparent heat release from the first angle, J.
+
+    Parameters
+    ----------
+    theta_local_deg : ndarray (n,)
+        Cylinder-local crank angle, deg, increasing.
+    p_bar : ndarray (n,)
+        Absolute cylinder pressure, bar.
+    geometry : EngineGeometry
+    polytropic_n : float
+        Polytropic exponent (> 1).
+
+    Returns
+    -------
+    ndarray (n,)
+        ``Q[0] = 0``, J.
+    """
+    if not polytropic_n > 1.0:
+        raise ValueError(f"polytropic_n must be > 1, got {polytropic_n}")
+    th = np.asarray(theta_local_deg, dtype=np.float64)
+    p = np.asarray(p_bar, dtype=np.float64) * PA_PER_BAR
+    v = geometry.cylinder_volume_m3(th)
+    pm, vm = 0.5 * (p[1:] + p[:-1]), 0.5 * (v[1:] + v[:-1])
+    dq = (polytropic_n * pm * np.diff(v) + vm * np.diff(p)) / (polytropic_n - 1.0)
+    return np.concatenate(([0.0], np.cumsum(dq)))
+
+
+def mfb_angles_deg(theta_local_deg: ArrayLike, q_j: ArrayLike,
+                   fractions: Sequence[float] = (0.1, 0.5, 0.9)) -> np.ndarray:
+    """Angles (deg) where ``q / q[-1]`` first reaches each fraction (NaN if never)."""
+    th = np.asarray(theta_local_deg, dtype=np.float64)
+    x = np.asarray(q_j, dtype=np.float64)
+    total = x[-1]
+    out = np.full(len(fractions), np.nan)
+    if not total > 0:
+        return out
+    x = x / total
+    for j, f in enumerate(fractions):
+        i = int(np.argmax(x >= f))
+        if x[i] < f or i == 0:
+            continue
+        out[j] = th[i - 1] + (f - x[i - 1]) / (x[i] - x[i - 1]) * (th[i] - th[i - 1])
+    return out
+
+
+def point_statistics(metrics: Sequence[Any]) -> dict:
+    """Test-point statistics of a list of :class:`CycleFigures`.
+
+    Returns
+    -------
+    dict
+        ``{"all": {...}, 1: {...}, 2: {...}, ...}`` per cylinder; each maps
+        ``"<field>_mean"`` and ``"<field>_std"`` for every figure, plus ``n_cycles``,
+        ``cov_imep_net_pct`` and ``cov_pmax_pct`` (100 std / mean).
+    """
+    if not metrics:
+        raise ValueError("point_statistics needs at least one cycle")
+    rows = [asdict(m) for m in metrics]
+    names = [k for k in rows[0] if k not in ("cycle", "cylinder")]
+
+    def stats(sel: list[dict]) -> dict:
+        d: dict[str, float] = {"n_cycles": len(sel)}
+        for f in names:
+            v = np.array([r[f] for r in sel], dtype=np.float64)
+            d[f + "_mean"] = float(np.nanmean(v))
+            d[f + "_std"] = float(np.nanstd(v, ddof=1)) if len(sel) > 1 else 0.0
+        d["cov_imep_net_pct"] = 100.0 * d["imep_net_bar_std"] / d["imep_net_bar_mean"]
+        d["cov_pmax_pct"] = 100.0 * d["pmax_bar_std"] / d["pmax_bar_mean"]
+        return d
+
+    out = {"all": stats(rows)}
+    for c in sorted({r["cylinder"] for r in rows}):
+        out[c] = stats([r for r in rows if r["cylinder"] == c])
+    return out
+
+
+def cycle_metrics(cc: Any, geometry: EngineGeometry,
+                  config: MetricsConfig | None = None) -> Any:
+    """Figures of one :class:`~crankpress.process.cycle_store.CylinderCycle` by the production
+    kernel (the one-cycle call of :func:`crankpress.process.metrics.cycle_metrics_array`), as
+    a :class:`CycleFigures` to compare with :func:`cycle_metrics_reference`."""
+    cfg = config if config is not None else MetricsConfig()
+    theta0, step, n = _grid_of(cc.theta_local_deg)
+    p = cc.p_bar
+    if p.dtype != np.float64 or not p.flags.c_contiguous:
+        p = np.ascontiguousarray(p, dtype=np.float64)
+    out = np.empty(9)
+    _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
+    return CycleFigures(cc.cycle, cc.cylinder, *out.tolist())
 
 
 def put_rows_reference(store, store_t, row, gap, vals, t):

@@ -7,6 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from oracles_process import (
+    apparent_heat_release_j,
+    cycle_metrics,
+    imep_bar,
+    mfb_angles_deg,
+    pmax_refined,
+    point_statistics,
+)
 from test_pressure import calibration, split_blocks
 
 from crankpress.acquire.sim.testbed import SimTestBed
@@ -14,8 +22,6 @@ from crankpress.engine import EngineGeometry
 from crankpress.process.coalesce import AnalogRun
 from crankpress.process.cycles import CyclesConfig, FiringTdcError, cycles_flush, cycles_init, cycles_step
 from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
-from crankpress.process.metrics import cycle_metrics, imep_bar, pmax_refined, point_statistics
 from crankpress.process.pressure import AngleTrace, PressureConfig, PressureOut, pressure_init, pressure_step
 from crankpress.process.revolutions import RevolutionState, revolutions_step
 from crankpress.recording.blocks import AnalogBlock, CounterBlock, TruthCycle, TruthPressure

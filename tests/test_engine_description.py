@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from oracles_process import imep_bar
 
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
@@ -22,7 +23,6 @@ from crankpress.engine import (
     resolve_engine,
 )
 from crankpress.process.calibration import EncoderCalibration
-from crankpress.process.metrics import imep_bar
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.recording import blocks as B
 

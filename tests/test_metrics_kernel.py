@@ -1,13 +1,12 @@
 """The per-cycle metrics kernel equals its plain-NumPy reference."""
 
 import numpy as np
-from oracles_process import cycle_metrics_reference
+from oracles_process import cycle_metrics, cycle_metrics_reference
 from test_cycles_metrics import iter_cycle_outputs, process_blocks
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
 from crankpress.process.calibration import calibrate_from_blocks
-from crankpress.process.metrics import cycle_metrics
 from crankpress.recording.blocks import CounterBlock
 
 FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from oracles_process import apparent_heat_release_j, imep_bar, mfb_angles_deg
 from synth_helpers import synthetic_cycles
 
 from crankpress.acquire.capture import record
@@ -18,8 +19,7 @@ from crankpress.model.baselines import AverageCycle, InverseModel, chebyshev_col
 from crankpress.model.evaluate import combustion_figures, cycle_errors, split_cylinders, summarise
 from crankpress.model.workflow import cycle_theta0_deg
 from crankpress.process.dataset import load_cycles
-from crankpress.process.heat_release import apparent_heat_release_j, mfb_angles_deg
-from crankpress.process.metrics import grid_metrics, imep_bar
+from crankpress.process.metrics import grid_metrics
 from crankpress.process.offline import process_recording
 
 SPC = 720

@@ -7,11 +7,11 @@ import functools
 import numpy as np
 import pytest
 import scipy.signal
+from oracles_process import pmax_refined
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.edges import EdgeState, edges_step
-from crankpress.process.metrics import pmax_refined
 from crankpress.process.pressure import (
     PressureConfig,
     PressureInputError,

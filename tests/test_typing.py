@@ -41,7 +41,6 @@ ANNOTATED_MODULES = [
     "crankpress.process.coalesce",
     "crankpress.process.cycles",
     "crankpress.process.edges",
-    "crankpress.process.heat_release",
     "crankpress.process.iir",
     "crankpress.process.interp",
     "crankpress.process.kinematics",
