@@ -7,7 +7,10 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
   ``pmax_fit_half_width_deg`` (8 deg) of it. A 3-point parabola on the noisy 0.1 deg data
   scatters by ~0.8 deg; a least-squares parabola needs a window so wide (+-4 deg) to
   average the noise that the skewed peak biases it (+0.05 deg); the quartic over +-8 deg
-  follows the skew (measured: max |error| 0.05 deg, 1000 rpm 10 Nm, see the docs);
+  follows the skew (measured: max |error| 0.05 deg, 1000 rpm 10 Nm, see the docs). On a
+  peak too sharp for that window (a diesel-like rise of 7 bar/deg and more, where the
+  quartic overshoots the samples by 2-3 %) the window is narrowed (:func:`_pmax_into`).
+  :func:`peak_bar` is the same rule for any rows, the evaluation's for reconstructions;
 * ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
   -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
   ``sum p dV / V_s`` on the fine grid, the same rule as the simulator's truth;
@@ -35,7 +38,7 @@ from ..recording.blocks import CycleMetrics
 if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
 
-__all__ = ["MetricsConfig", "FIGURES", "cycle_metrics_array", "grid_metrics"]
+__all__ = ["MetricsConfig", "FIGURES", "cycle_metrics_array", "grid_metrics", "peak_bar"]
 
 
 @dataclass(frozen=True)
@@ -194,26 +197,121 @@ def _dot4_pair(x, y, w, i0, i1):
     return (s0 + s1) + (s2 + s3), (t0 + t1) + (t2 + t3)
 
 
+#: A refined Pmax may lie above the highest sample by what the 3-point parabola through it
+#: allows plus this many noise standard deviations (estimated from the third differences
+#: around the peak); a fit that claims more follows its window, not the peak.
+PMAX_NOISE_ALLOWANCE = 3.0
+
+
+@numba.njit(cache=True)
+def _fit_peak(theta0, step, p_bar, i, h, half_width, degree):
+    """:func:`_poly_max` over samples ``i - h .. i + h`` (clipped to the row), scaled by ``half_width``."""
+    n = p_bar.shape[0]
+    lo, hi = max(i - h, 0), min(i + h + 1, n)
+    x = (theta0 + step * np.arange(lo, hi) - (theta0 + step * i)) / half_width
+    return _poly_max(x, p_bar[lo:hi], degree)
+
+
+@numba.njit(cache=True)
+def _parabola_peak(p_bar, i):
+    """Vertex of the parabola through samples ``i - 1, i, i + 1``: (value, offset in samples, |offset| <= 0.5);
+    the sample itself at a row's end or where the three do not make a maximum."""
+    n = p_bar.shape[0]
+    y0 = p_bar[i]
+    if i < 1 or i > n - 2:
+        return y0, 0.0
+    ym, yp = p_bar[i - 1], p_bar[i + 1]
+    den = ym - 2.0 * y0 + yp
+    if not den < 0.0:
+        return y0, 0.0
+    delta = min(max(0.5 * (ym - yp) / den, -0.5), 0.5)
+    return y0 - 0.25 * (ym - yp) * delta, delta
+
+
+@numba.njit(cache=True)
+def _noise_sigma(p_bar, lo, hi):
+    """Noise standard deviation of samples ``lo .. hi - 1`` from the median |third difference|
+    (var of a third difference of white noise = 20 sigma^2); 0 with fewer than 4 samples."""
+    m = hi - lo - 3
+    if m < 1:
+        return 0.0
+    d3 = np.empty(m)
+    for j in range(m):
+        k = lo + j
+        d3[j] = abs(p_bar[k + 3] - 3.0 * p_bar[k + 2] + 3.0 * p_bar[k + 1] - p_bar[k])
+    return np.median(d3) / 0.6745 / np.sqrt(20.0)
+
+
 @numba.njit(cache=True)
 def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out):
     """``out[0:2]`` <- Pmax and its angle: the first maximum in the search window, refined
-    by :func:`_poly_max` over ``half_width`` either side."""
+    by :func:`_poly_max` over ``half_width`` either side.
+
+    Where the fit's maximum lies above the highest sample by more than the 3-point parabola
+    through it and the noise allow (:data:`PMAX_NOISE_ALLOWANCE`), the peak is too sharp for
+    the window (a fast, diesel-like rise): the window is halved until the fit agrees, down
+    to five samples, and the parabola's vertex is taken when no window does. On a smooth
+    peak the first fit stands, so the rule only ever moves a refined value towards the samples."""
     n = p_bar.shape[0]
-    ia = int(np.ceil((search_lo - theta0) / step - 1e-6))
-    ib = int(np.ceil((search_hi - theta0) / step - 1e-6))
+    ia = max(int(np.ceil((search_lo - theta0) / step - 1e-6)), 0)
+    ib = min(int(np.ceil((search_hi - theta0) / step - 1e-6)), n)
     best = np.uint64(ia)
     best_v = p_bar[best]
     for j in range(np.uint64(ia), np.uint64(ib)):  # the first maximum (the best value kept in a register)
         v = p_bar[j]
-        if v > best_v:
+        if v > best_v or (best_v != best_v and v == v):  # NaN samples never win
             best, best_v = j, v
     i = int(best)
     h = max(1, int(np.round(half_width / step)))
-    lo, hi = max(i - h, 0), min(i + h + 1, n)
-    x = (theta0 + step * np.arange(lo, hi) - (theta0 + step * i)) / half_width
-    pmax, u = _poly_max(x, p_bar[lo:hi], degree)
+    pmax, u = _fit_peak(theta0, step, p_bar, i, h, half_width, degree)
+    theta = theta0 + step * i + u * half_width
+    vertex, delta = _parabola_peak(p_bar, i)
+    bound = vertex + PMAX_NOISE_ALLOWANCE * _noise_sigma(p_bar, max(i - h, 0), min(i + h + 1, n))
+    h_min = max(2, (degree + 1) // 2)
+    while pmax > bound and h > h_min:
+        h = max(h // 2, h_min)
+        width = step * h
+        pmax, u = _fit_peak(theta0, step, p_bar, i, h, width, degree)
+        theta = theta0 + step * i + u * width
+    if pmax > bound:
+        pmax, theta = vertex, theta0 + step * (i + delta)
     out[0] = pmax
-    out[1] = theta0 + step * i + u * half_width
+    out[1] = theta
+
+
+@numba.njit(cache=True)
+def _peak_rows(theta0, step, p_rows, search_lo, search_hi, half_width, degree, out):
+    """:func:`_pmax_into` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, 2)."""
+    for r in range(p_rows.shape[0]):
+        _pmax_into(theta0, step, p_rows[r], search_lo, search_hi, half_width, degree, out[r])
+
+
+def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray,
+             config: MetricsConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pmax (bar) and its angle (deg) of pressure rows on one uniform local grid: the one
+    Pmax rule, that of the per-cycle figures, for measured and reconstructed traces alike.
+
+    Parameters
+    ----------
+    theta0_deg, step_deg : float
+        The grid ``theta0_deg + step_deg k`` (deg, local to the firing TDC).
+    p_rows : ndarray, shape (..., n)
+        Pressure, bar.
+    config : MetricsConfig, optional
+        Search window, fit half width and degree.
+
+    Returns
+    -------
+    pmax_bar, theta_pmax_deg : ndarray, shape ``p_rows.shape[:-1]``
+    """
+    cfg = config if config is not None else MetricsConfig()
+    p = np.asarray(p_rows, dtype=np.float64)
+    rows = np.ascontiguousarray(p.reshape(-1, p.shape[-1]))
+    out = np.empty((rows.shape[0], 2))
+    if rows.shape[0]:
+        _peak_rows(float(theta0_deg), float(step_deg), rows, float(cfg.pmax_search_deg[0]),
+                   float(cfg.pmax_search_deg[1]), float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree), out)
+    return out[:, 0].reshape(p.shape[:-1]), out[:, 1].reshape(p.shape[:-1])
 
 
 @numba.njit(cache=True)

@@ -43,9 +43,26 @@ CycleFigures = make_dataclass(
 CycleFigures.__module__ = __name__
 
 
+def _quartic_peak(th, p, i, h, half_width_deg, degree):
+    """The maximum of a least-squares polynomial through samples ``i - h .. i + h``: (value, angle)."""
+    lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
+    coef = np.polyfit((th[lo:hi] - th[i]) / half_width_deg, p[lo:hi], degree)
+    # vertex: the stationary point of the fitted polynomial nearest the top sample
+    roots = np.roots(np.polyder(coef))
+    roots = roots[np.isreal(roots)].real
+    roots = roots[np.abs(roots) <= 1.0]
+    if roots.size == 0:
+        return float(p[i]), float(th[i])
+    u = roots[np.argmax(np.polyval(coef, roots))]
+    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
+
+
 def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
-                 half_width_deg: float = 8.0, degree: int = 4) -> tuple[float, float]:
-    """Pmax (bar) and its angle (deg) by a least-squares parabola around the top sample.
+                 half_width_deg: float = 8.0, degree: int = 4, noise_allowance: float = 3.0) -> tuple[float, float]:
+    """Pmax (bar) and its angle (deg): the top sample refined by a least-squares quartic over
+    ``half_width_deg`` either side; a fit above the top sample by more than the 3-point
+    parabola and ``noise_allowance`` noise sigmas (median |third difference| / 0.6745 /
+    sqrt 20) is retried on half the window, down to five samples, then the parabola's vertex.
 
     Parameters
     ----------
@@ -58,17 +75,22 @@ def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float
     i = ia + int(np.argmax(p[ia:ib]))
     step = th[1] - th[0]
     h = max(1, int(round(half_width_deg / step)))
-    lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
-    x = th[lo:hi] - th[i]
-    coef = np.polyfit(x / half_width_deg, p[lo:hi], degree)
-    # vertex: the stationary point of the fitted polynomial nearest the top sample
-    roots = np.roots(np.polyder(coef))
-    roots = roots[np.isreal(roots)].real
-    roots = roots[np.abs(roots) <= 1.0]
-    if roots.size == 0:
-        return float(p[i]), float(th[i])
-    u = roots[np.argmax(np.polyval(coef, roots))]
-    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
+    pmax, theta = _quartic_peak(th, p, i, h, half_width_deg, degree)
+    vertex, delta = p[i], 0.0
+    if 0 < i < len(p) - 1 and p[i - 1] - 2 * p[i] + p[i + 1] < 0:
+        ym, yp = p[i - 1], p[i + 1]
+        delta = float(np.clip(0.5 * (ym - yp) / (ym - 2 * p[i] + yp), -0.5, 0.5))
+        vertex = p[i] - 0.25 * (ym - yp) * delta
+    window = p[max(i - h, 0):min(i + h + 1, len(p))]
+    sigma = np.median(np.abs(np.diff(window, 3))) / 0.6745 / np.sqrt(20.0) if len(window) >= 4 else 0.0
+    bound = vertex + noise_allowance * sigma
+    h_min = max(2, (degree + 1) // 2)
+    while pmax > bound and h > h_min:
+        h = max(h // 2, h_min)
+        pmax, theta = _quartic_peak(th, p, i, h, step * h, degree)
+    if pmax > bound:
+        return float(vertex), float(th[i] + delta * step)
+    return pmax, theta
 
 
 def imep_bar(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry, lo_deg: float = -360.0,
