@@ -14,6 +14,9 @@ runs for every sample, whether a record is processed whole or in blocks.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numba
 
 __all__ = ["JIT_OPTIONS", "njit", "njit_inline"]
@@ -27,12 +30,13 @@ JIT_OPTIONS = {
 }
 
 
-def njit(func):
-    """``numba.njit`` with :data:`JIT_OPTIONS` (``cache=True``)."""
+def njit(func: Callable[..., Any]) -> Any:
+    """``numba.njit`` with :data:`JIT_OPTIONS` (``cache=True``); a numba dispatcher (untyped: numba is
+    not followed by mypy)."""
     return numba.njit(**JIT_OPTIONS)(func)
 
 
-def njit_inline(func):
+def njit_inline(func: Callable[..., Any]) -> Any:
     """:func:`njit` inlined into its callers at the numba IR level (``inline="always"``).
 
     For the small helpers called in the per-sample loops: numba compiles every function

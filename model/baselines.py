@@ -20,14 +20,15 @@ stores itself as plain data.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from crankpress.conventions import CYCLE_DEG, CYCLE_START_DEG, PA_PER_BAR
 from crankpress.engine import EngineGeometry
-from crankpress.model.estimator import CyclePosition, EstimatorKind
+from crankpress.model.estimator import CyclePosition, EstimatorKind, Progress
 from crankpress.model.evaluate import MSE_WINDOW_DEG
+from crankpress.model.narx import NarxConfig, Scaling
 from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_narx
 
 __all__ = ["TeacherForced", "train_teacher_forced", "PhysicalInverse", "AverageCycle", "InverseModel",
@@ -45,8 +46,10 @@ class TeacherForced(RagdEstimator):
     teacher_forced: ClassVar[bool] = True
 
 
-def train_teacher_forced(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
-                         narx_config=None, *, scaling=None, progress=None) -> TrainResult:
+def train_teacher_forced(u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray,
+                         d_val: np.ndarray, config: RagdConfig | None = None,
+                         narx_config: NarxConfig | None = None, *, scaling: Scaling | None = None,
+                         progress: Progress | None = None) -> TrainResult:
     """Series-parallel training of the NARX network; the model is used closed loop.
 
     Same trainer, rates, epochs, time averaging and closed-loop best-epoch selection as
@@ -65,31 +68,38 @@ class AverageCycle:
 
     mean_cycle_bar: np.ndarray | None = None
 
-    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> AverageCycle:
+    def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> AverageCycle:
         """Average of ``d_train`` (n_cycles, spc) over cycles; the inputs are ignored."""
         self.mean_cycle_bar = np.asarray(d_train, dtype=np.float64).mean(axis=0)
         return self
 
-    def predict(self, u) -> np.ndarray:
+    def _mean(self) -> np.ndarray:
+        if self.mean_cycle_bar is None:
+            raise ValueError("AverageCycle is not trained: call fit first")
+        return self.mean_cycle_bar
+
+    def predict(self, u: np.ndarray) -> np.ndarray:
         """``mean_cycle_bar`` tiled to ``u.shape[:2]``."""
         n_cycles = np.shape(u)[0]
-        return np.tile(self.mean_cycle_bar, (n_cycles, 1))
+        return np.tile(self._mean(), (n_cycles, 1))
 
     def initial_state(self) -> CyclePosition:
         """At the start of a cycle."""
         return CyclePosition()
 
-    def predict_stream(self, state: CyclePosition, u_block) -> tuple[CyclePosition, np.ndarray]:
+    def predict_stream(self, state: CyclePosition, u_block: np.ndarray) -> tuple[CyclePosition, np.ndarray]:
         """The average cycle's samples at the positions of this block."""
-        state, idx = state.advance(np.shape(u_block)[0], self.mean_cycle_bar.shape[0])
-        return state, self.mean_cycle_bar[idx]
+        mean = self._mean()
+        state, idx = state.advance(np.shape(u_block)[0], mean.shape[0])
+        return state, mean[idx]
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """``{"mean_cycle_bar": ndarray (spc,)}``."""
         return {"mean_cycle_bar": np.asarray(self.mean_cycle_bar, dtype=np.float64)}
 
     @classmethod
-    def from_dict(cls, data: dict) -> AverageCycle:
+    def from_dict(cls, data: dict[str, Any]) -> AverageCycle:
         """Inverse of :meth:`to_dict`."""
         return cls(np.asarray(data["mean_cycle_bar"], dtype=np.float64))
 
@@ -132,7 +142,7 @@ class PhysicalInverse:
     p_lo_bar: float = np.nan
     p_hi_bar: float = np.nan
 
-    def _lever_m3(self, spc: int):
+    def _lever_m3(self, spc: int) -> tuple[np.ndarray, np.ndarray]:
         """``s(theta) = A dx/dtheta`` of the firing cylinder and the local angle, per sample."""
         geo = self.geometry or EngineGeometry()
         th = self.theta0_deg + self.step_deg * np.arange(spc)
@@ -142,12 +152,13 @@ class PhysicalInverse:
         loc = local[np.arange(spc), owner]
         return geo.piston_area_m2 * geo.dx_dtheta_m_per_rad(loc), loc
 
-    def _alpha(self, u, ndim: int = 3):
+    def _alpha(self, u: np.ndarray, ndim: int = 3) -> np.ndarray:
         """The acceleration column of ``u`` (``ndim``: dimensions of ``u`` with the input axis)."""
         a = np.asarray(u, dtype=np.float64)
         return a[..., self.input_index] if a.ndim == ndim else a
 
-    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> PhysicalInverse:
+    def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> PhysicalInverse:
         """Fit ``I_c``, ``p_0``, ``eps`` and the clipping range on training cycles.
 
         The validation cycles are not used (``eps`` is chosen on the training cycles).
@@ -172,13 +183,13 @@ class PhysicalInverse:
         self.eps_fraction = best[1]
         return self
 
-    def _pressure_bar(self, alpha, s, s_max):
+    def _pressure_bar(self, alpha: np.ndarray, s: np.ndarray, s_max: float) -> np.ndarray:
         """The regularised inverse at levers ``s`` (``s_max``: ``max |s|`` over the cycle)."""
         eps = self.eps_fraction * s_max
         p = self.p0_bar + (self.inertia_kg_m2 * alpha / PA_PER_BAR) * s / (s**2 + eps**2)
         return np.clip(p, self.p_lo_bar, self.p_hi_bar)
 
-    def predict(self, u) -> np.ndarray:
+    def predict(self, u: np.ndarray) -> np.ndarray:
         """Pressure (bar), shape ``(n_cycles, spc)``."""
         alpha = self._alpha(u)
         s, _ = self._lever_m3(alpha.shape[1])
@@ -188,14 +199,14 @@ class PhysicalInverse:
         """At the start of a cycle (``theta0_deg``)."""
         return CyclePosition()
 
-    def predict_stream(self, state: CyclePosition, u_block) -> tuple[CyclePosition, np.ndarray]:
+    def predict_stream(self, state: CyclePosition, u_block: np.ndarray) -> tuple[CyclePosition, np.ndarray]:
         """The inverse sample by sample; the cycle has ``720 / step_deg`` samples."""
         alpha = self._alpha(u_block, ndim=2)
         s, _ = self._lever_m3(int(round(CYCLE_DEG / self.step_deg)))
         state, idx = state.advance(alpha.shape[0], s.shape[0])
         return state, self._pressure_bar(alpha, s[idx], np.abs(s).max())
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Settings, fitted constants and the geometry (left out for the default engine, as
         older files have it)."""
         doc = {k: v for k, v in asdict(self).items() if k != "geometry"}
@@ -211,7 +222,7 @@ class PhysicalInverse:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> PhysicalInverse:
+    def from_dict(cls, data: dict[str, Any]) -> PhysicalInverse:
         """Inverse of :meth:`to_dict` (files without ``geometry``: the default engine)."""
         geo = data.get("geometry")
         if geo is not None:
@@ -219,7 +230,7 @@ class PhysicalInverse:
         return cls(**{**data, "eps_fractions": tuple(data["eps_fractions"]), "geometry": geo})
 
 
-def chebyshev_columns(x, order: int) -> list:
+def chebyshev_columns(x: np.ndarray, order: int) -> list[np.ndarray]:
     """``[T_1(x), ..., T_order(x)]`` by the three-term recurrence (elementwise, no BLAS)."""
     cols, t_prev, t = [], np.ones_like(x), x
     for _ in range(order):
@@ -292,13 +303,13 @@ class InverseModel:
     half_range: np.ndarray | None = None  # (n_windows, n_vars)
     coef: np.ndarray | None = None  # (n_windows, n_features)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.omega_index is None and self.alpha_index is None:
             raise ValueError("InverseModel needs a speed (omega) or an acceleration (alpha) input")
 
     # ---- features --------------------------------------------------------------------
 
-    def _variables(self, flat, history) -> np.ndarray:
+    def _variables(self, flat: np.ndarray, history: np.ndarray) -> np.ndarray:
         """(n, n_vars) kinematic variables of a record segment; ``history``: the 2 rows before it."""
         rows = np.concatenate([history, flat], axis=0)
         step = np.deg2rad(self.step_deg)
@@ -315,7 +326,8 @@ class InverseModel:
     def _n_window(self, window_deg: float) -> int:
         return max(1, int(round(window_deg / self.step_deg)))
 
-    def _features(self, v, idx, order, n_w, centre, half) -> list:
+    def _features(self, v: np.ndarray, idx: np.ndarray, order: int, n_w: int, centre: np.ndarray,
+                  half: np.ndarray) -> list[np.ndarray]:
         """Feature columns at cycle positions ``idx`` of variables ``v`` (n, n_vars)."""
         win = idx // n_w
         x_th = (2.0 * (idx % n_w) + 1.0) / n_w - 1.0
@@ -326,14 +338,14 @@ class InverseModel:
         return cols
 
     @staticmethod
-    def _combine(cols, coef_rows) -> np.ndarray:
+    def _combine(cols: list[np.ndarray], coef_rows: np.ndarray) -> np.ndarray:
         """``sum_f cols[f] * coef_rows[:, f]`` in a fixed order (the same per sample however cut)."""
         p = cols[0] * coef_rows[:, 0]
         for f in range(1, len(cols)):
             p = p + cols[f] * coef_rows[:, f]
         return p
 
-    def _record_variables(self, u) -> np.ndarray:
+    def _record_variables(self, u: np.ndarray) -> np.ndarray:
         flat = np.asarray(u, dtype=np.float64).reshape(-1, np.shape(u)[-1])
         return self._variables(flat, np.repeat(flat[:1], self._history_rows(), axis=0))
 
@@ -343,7 +355,8 @@ class InverseModel:
 
     # ---- fitting ---------------------------------------------------------------------
 
-    def _solve(self, v, d, order, n_w):
+    def _solve(self, v: np.ndarray, d: np.ndarray, order: int,
+               n_w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-window SVD of the design matrix: ``(centre, half, U^T d, s, Vt)``."""
         n_cyc, spc = d.shape
         n_win = -(-spc // n_w)
@@ -364,7 +377,7 @@ class InverseModel:
         return centre, half, np.einsum("wrf,wr->wf", U, dw), s, Vt
 
     @staticmethod
-    def _coefficients(uty, s, Vt, ridge: float) -> np.ndarray:
+    def _coefficients(uty: np.ndarray, s: np.ndarray, Vt: np.ndarray, ridge: float) -> np.ndarray:
         """Ridge solution ``V diag(s / (s^2 + lam)) U^T d`` per window, ``lam = ridge max(s)^2``;
         ``ridge = 0``: the minimum-norm least squares (singular values below 1e-12 max dropped)."""
         smax = s[:, :1]
@@ -374,7 +387,8 @@ class InverseModel:
             gain = s / (s**2 + ridge * smax**2)
         return np.einsum("wfg,wf->wg", Vt, gain * uty)
 
-    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> InverseModel:
+    def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> InverseModel:
         """Least squares on the training cycles; ``K``, window and ridge chosen on ``u_val``/``d_val``
         (without them on the last fifth of the training cycles, then refitted on all)."""
         d = np.asarray(d_train, dtype=np.float64)
@@ -398,7 +412,8 @@ class InverseModel:
             for order in self.orders:
                 centre, half, uty, s, Vt = self._solve(v_tr, d, order, n_w)
                 cols = self._features(v_val, idx_val, order, n_w, centre, half)
-                errs, coefs = [], []
+                errs: list[np.ndarray] = []
+                coefs: list[np.ndarray] = []
                 for ridge in self.ridges:
                     c = self._coefficients(uty, s, Vt, ridge)
                     r2 = (self._combine(cols, c[win_val]) - d_val.ravel()) ** 2
@@ -408,23 +423,26 @@ class InverseModel:
                 sse = float(np.stack(errs)[pick, np.arange(pick.size)].sum())
                 if best is None or sse < best[0]:
                     best = (sse, order, float(window_deg), pick)
+        assert best is not None  # orders and window_degs are not empty
         _, self.order, self.window_deg, pick = best
         u, d = full if full is not None else (u, d)
         n_w = self._n_window(self.window_deg)
         self.centre, self.half_range, uty, s, Vt = self._solve(self._record_variables(u), d, self.order, n_w)
-        coefs = np.stack([self._coefficients(uty, s, Vt, r) for r in self.ridges])
-        self.coef = coefs[pick, np.arange(pick.size)]
+        per_ridge = np.stack([self._coefficients(uty, s, Vt, r) for r in self.ridges])
+        self.coef = per_ridge[pick, np.arange(pick.size)]
         self.samples_per_cycle = d.shape[1]
         return self
 
     # ---- prediction ------------------------------------------------------------------
 
-    def _predict_flat(self, v, idx) -> np.ndarray:
+    def _predict_flat(self, v: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        if self.coef is None or self.centre is None or self.half_range is None:
+            raise ValueError("InverseModel is not trained: call fit first")
         n_w = self._n_window(self.window_deg)
         cols = self._features(v, idx, self.order, n_w, self.centre, self.half_range)
         return self._combine(cols, self.coef[idx // n_w])
 
-    def predict(self, u) -> np.ndarray:
+    def predict(self, u: np.ndarray) -> np.ndarray:
         """Pressure (bar), ``(n_cycles, spc)``; the cycles run as one record."""
         if self.coef is None:
             raise ValueError("InverseModel is not trained: call fit first")
@@ -439,7 +457,7 @@ class InverseModel:
         """At the start of a record (cycle position 0, no history)."""
         return KinematicHistory()
 
-    def predict_stream(self, state: KinematicHistory, u_block) -> tuple[KinematicHistory, np.ndarray]:
+    def predict_stream(self, state: KinematicHistory, u_block: np.ndarray) -> tuple[KinematicHistory, np.ndarray]:
         """The same reconstruction block by block (the two previous rows carried in the state)."""
         flat = np.asarray(u_block, dtype=np.float64).reshape(-1, np.shape(u_block)[-1])
         if flat.shape[0] == 0:
@@ -453,7 +471,7 @@ class InverseModel:
                                tuple(tuple(float(x) for x in r) for r in last))
         return nxt, p
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Settings, the chosen order and window, per-window input mapping and coefficients."""
         return {"omega_index": self.omega_index, "alpha_index": self.alpha_index, "step_deg": float(self.step_deg),
                 "orders": [int(k) for k in self.orders], "window_degs": [float(w) for w in self.window_degs],
@@ -475,7 +493,7 @@ class InverseModel:
         return {}
 
     @classmethod
-    def from_dict(cls, data: dict) -> InverseModel:
+    def from_dict(cls, data: dict[str, Any]) -> InverseModel:
         """Inverse of :meth:`to_dict` (arrays as ndarrays or nested lists); ValueError when the
         arrays do not fit each other (windows, variables, features)."""
         arrays = {k: np.asarray(data[k], dtype=np.float64) for k in ("centre", "half_range", "coef")}
@@ -528,10 +546,10 @@ class LaggedInverse(InverseModel):
     lags_deg: tuple = (2.0, 4.0, 7.0, 10.0, 14.0, 20.0, 28.0, 40.0, 60.0, 90.0)
 
     @staticmethod
-    def _samples(lags_deg, step_deg: float) -> tuple:
+    def _samples(lags_deg: tuple, step_deg: float) -> tuple[int, ...]:
         return tuple(sorted({max(1, int(round(float(lag) / step_deg))) for lag in lags_deg}))
 
-    def lag_samples(self) -> tuple:
+    def lag_samples(self) -> tuple[int, ...]:
         """The lags in samples of the grid, ascending."""
         return self._samples(self.lags_deg, self.step_deg)
 
@@ -539,7 +557,7 @@ class LaggedInverse(InverseModel):
         lags = self.lag_samples()
         return max(2, (lags[-1] if lags else 0) + 1)
 
-    def _variables(self, flat, history) -> np.ndarray:
+    def _variables(self, flat: np.ndarray, history: np.ndarray) -> np.ndarray:
         """(n, n_vars) of a segment: speed (if an input), acceleration, jerk, lagged accelerations;
         ``history``: the :meth:`_history_rows` rows before it."""
         rows = np.concatenate([history, flat], axis=0)
@@ -555,11 +573,11 @@ class LaggedInverse(InverseModel):
         cols += [alpha[h - lag:n - lag] for lag in self.lag_samples()]
         return np.stack(cols, axis=1)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """As :meth:`InverseModel.to_dict`, with ``lags_deg``."""
         return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg]}
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         super().__post_init__()
         bad = [lag for lag in self.lags_deg if not 0.0 < float(lag) <= 360.0]
         if bad or not float(self.step_deg) > 0.0:

@@ -50,13 +50,19 @@ Example
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Estimator", "CyclePosition", "EstimatorKind", "estimator_kinds", "label_of", "by_label", "key_of"]
+__all__ = ["Estimator", "CyclePosition", "EstimatorKind", "Progress", "estimator_kinds", "label_of", "by_label",
+           "key_of"]
+
+#: ``progress(epoch, train_rmse_bar, val_rmse_bar)`` of the epoch-wise trainers.
+Progress = Callable[[int, float, float], None]
+T = TypeVar("T")
 
 
 class EstimatorKind(Enum):
@@ -92,7 +98,7 @@ class EstimatorKind(Enum):
         return _CLI.get(self, self.value)
 
     @property
-    def estimator_class(self) -> type:
+    def estimator_class(self) -> type[Estimator]:
         """The registered class (:func:`estimator_kinds`)."""
         return estimator_kinds()[self.value]
 
@@ -119,17 +125,17 @@ _LABELS = {EstimatorKind.RAGD: "RAGD", EstimatorKind.TEACHER_FORCED: "teacher fo
 _CLI = {EstimatorKind.LAGGED_INVERSE: "lagged"}
 
 
-def label_of(key) -> str:
+def label_of(key: EstimatorKind | str) -> str:
     """How a bundle's key is written: an :class:`EstimatorKind`'s label, any other name as it is."""
     return key.label if isinstance(key, EstimatorKind) else str(key)
 
 
-def by_label(per_method: dict) -> dict:
+def by_label(per_method: Mapping[EstimatorKind | str, T]) -> dict[str, T]:
     """``per_method`` (EstimatorKind or name -> value) keyed by labels, in the same order (for files)."""
     return {label_of(k): v for k, v in per_method.items()}
 
 
-def key_of(name: str):
+def key_of(name: str) -> EstimatorKind | str:
     """Inverse of :func:`label_of`: the :class:`EstimatorKind` labelled ``name``, else ``name`` itself."""
     try:
         return EstimatorKind.from_label(name)
@@ -143,19 +149,20 @@ class Estimator(Protocol):
 
     kind: ClassVar[str]
 
-    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> Estimator:
+    def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> Estimator:
         """Learn from training cycles (validation cycles optional); returns ``self``."""
         ...
 
-    def predict(self, u) -> np.ndarray:
+    def predict(self, u: np.ndarray) -> np.ndarray:
         """Pressure, bar, ``(n_cycles, samples_per_cycle)`` from ``u`` of whole cycles."""
         ...
 
-    def initial_state(self):
+    def initial_state(self) -> Any:
         """State at the start of a record (before its first sample)."""
         ...
 
-    def predict_stream(self, state, u_block) -> tuple[object, np.ndarray]:
+    def predict_stream(self, state: Any, u_block: np.ndarray) -> tuple[Any, np.ndarray]:
         """``(state, u_block (n_samples, n_inputs)) -> (state, p_bar (n_samples,))``."""
         ...
 
@@ -184,7 +191,7 @@ class CyclePosition:
         return CyclePosition(int((self.sample + n_samples) % samples_per_cycle)), idx
 
 
-def estimator_kinds() -> dict:
+def estimator_kinds() -> dict[str, type[Estimator]]:
     """``kind -> class`` of every estimator of the model stage (for loading files).
 
     A new estimator is added here (and in :mod:`crankpress.model.baselines` or a module of

@@ -19,11 +19,17 @@ Example
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
+
+if TYPE_CHECKING:
+    from crankpress.engine import EngineGeometry
+    from crankpress.model.estimator import EstimatorKind
 
 __all__ = ["CycleErrors", "split_cylinders", "peak_refined", "combustion_figures", "cycle_errors", "summarise",
            "format_table"]
@@ -52,7 +58,7 @@ class CycleErrors:
     mfb50_meas_deg: np.ndarray | None = None
     mfb50_pred_deg: np.ndarray | None = None
 
-    def _or_nan(self, a) -> np.ndarray:
+    def _or_nan(self, a: np.ndarray | None) -> np.ndarray:
         return np.full(self.pmax_meas_bar.shape, np.nan) if a is None else a
 
     @property
@@ -82,8 +88,9 @@ class CycleErrors:
         return self.theta_pred_deg - self.theta_meas_deg
 
 
-def split_cylinders(p_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                    firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0):
+def split_cylinders(p_bar: np.ndarray, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                    firing_tdc_deg: Sequence[float] = FIRING_TDC_DEG,
+                    window_deg: float = 240.0) -> tuple[np.ndarray, np.ndarray]:
     """Cut a merged trace into per-cylinder windows around each firing TDC.
 
     Parameters
@@ -124,7 +131,7 @@ def split_cylinders(p_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float 
     return out, local_deg
 
 
-def peak_refined(windows, local_deg):
+def peak_refined(windows: np.ndarray, local_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Maximum and its angle with parabolic (three-point) refinement.
 
     Parameters
@@ -152,8 +159,9 @@ def peak_refined(windows, local_deg):
     return pmax, local_deg[k] + delta * step
 
 
-def combustion_figures(windows, p_cyl_bar, geometry, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                       firing_tdc_deg=FIRING_TDC_DEG) -> tuple[np.ndarray, np.ndarray]:
+def combustion_figures(windows: np.ndarray, p_cyl_bar: np.ndarray, geometry: EngineGeometry,
+                       theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                       firing_tdc_deg: Sequence[float] = FIRING_TDC_DEG) -> tuple[np.ndarray, np.ndarray]:
     """Net IMEP (bar) and MFB50 (deg) of each cylinder cycle whose window of the merged trace is ``windows``.
 
     Each cylinder's 720 deg cycle (local -360 .. 360 deg) is the window (from
@@ -199,9 +207,9 @@ def combustion_figures(windows, p_cyl_bar, geometry, theta0_deg: float = CYCLE_S
     return imep, mfb50
 
 
-def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                 firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0, *, geometry=None,
-                 p_cyl_meas_bar=None) -> CycleErrors:
+def cycle_errors(p_pred_bar: np.ndarray, p_meas_bar: np.ndarray, theta0_deg: float = CYCLE_START_DEG,
+                 step_deg: float = 1.0, firing_tdc_deg: Sequence[float] = FIRING_TDC_DEG, window_deg: float = 240.0,
+                 *, geometry: EngineGeometry | None = None, p_cyl_meas_bar: np.ndarray | None = None) -> CycleErrors:
     """Errors of a reconstruction per cycle and cylinder (Pmax, angle of Pmax, MSE; IMEP, MFB50).
 
     Parameters
@@ -230,7 +238,7 @@ def cycle_errors(p_pred_bar, p_meas_bar, theta0_deg: float = CYCLE_START_DEG, st
     return CycleErrors(pm, pp, tm, tp, mse, im, ip, fm, fp)
 
 
-def _stats(a) -> dict:
+def _stats(a: np.ndarray) -> dict[str, float]:
     a = np.asarray(a, dtype=np.float64).ravel()
     a = a[np.isfinite(a)]
     if a.size == 0:
@@ -239,7 +247,7 @@ def _stats(a) -> dict:
             "two_sigma": float(2.0 * a.std())}
 
 
-def summarise(errors: CycleErrors) -> dict:
+def summarise(errors: CycleErrors) -> dict[str, Any]:
     """Mean (bias), mean of absolute values and 2 sigma of each figure; Pmax correlation.
 
     Returns
@@ -290,7 +298,7 @@ _COLUMNS = (
 )
 
 
-def format_table(summaries: dict, fmt: str = "markdown") -> str:
+def format_table(summaries: Mapping[EstimatorKind | str, Mapping[str, Any]], fmt: str = "markdown") -> str:
     """Side-by-side table of several methods.
 
     Parameters
@@ -314,12 +322,13 @@ def format_table(summaries: dict, fmt: str = "markdown") -> str:
         rows.append(cells)
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     if fmt == "markdown":
-        def line(r):
+        def md_line(r: list[str]) -> str:
             return "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
 
         sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-        return "\n".join([line(head), sep] + [line(r) for r in rows])
-    def line(r):
+        return "\n".join([md_line(head), sep] + [md_line(r) for r in rows])
+
+    def line(r: list[str]) -> str:
         return "  ".join(c.rjust(w) for c, w in zip(r, widths))
 
     return "\n".join([line(head), "-" * len(line(head))] + [line(r) for r in rows])

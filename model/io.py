@@ -37,14 +37,24 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 from crankpress.recording.output import atomic_outputs
+
+if TYPE_CHECKING:
+    from crankpress.model.estimator import Estimator
+
+#: A path as the functions of this module take it.
+PathLike = str | Path
+#: Files a model file must not overwrite (None entries are skipped).
+Inputs = Sequence[PathLike | None]
 
 __all__ = ["FORMAT", "FORMAT_PRIOR", "save_model", "load_model", "ModelFileError", "model_document",
            "model_from_document", "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files",
@@ -61,13 +71,13 @@ class ModelFileError(ValueError):
     """A model file is missing, malformed or of another format."""
 
 
-def _paths(path) -> tuple[Path, Path]:
+def _paths(path: PathLike) -> tuple[Path, Path]:
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".json", ".npz") else p
     return stem.with_name(stem.name + ".json"), stem.with_name(stem.name + ".npz")
 
 
-def _plain(obj):
+def _plain(obj: Any) -> Any:
     """JSON-able copy of ``obj`` (numpy scalars and arrays become Python types)."""
     if isinstance(obj, dict):
         return {str(k): _plain(v) for k, v in obj.items()}
@@ -84,25 +94,26 @@ def _plain(obj):
 
 # ---- documents ---------------------------------------------------------------------
 
-def _write_files(files: dict, inputs=(), overwrite: bool = True) -> None:
+def _write_files(files: dict[Path, bytes], inputs: Inputs = (), overwrite: bool = True) -> None:
     """Write ``{path: bytes}`` so that all of the files appear together, or none
     (:func:`crankpress.recording.output.atomic_outputs`; none of them may be one of ``inputs``)."""
     paths = list(files)
-    with atomic_outputs(paths, inputs=inputs, overwrite=overwrite, what="a model file") as temps:
+    given = [p for p in inputs if p is not None]  # check_output skips None
+    with atomic_outputs(paths, inputs=given, overwrite=overwrite, what="a model file") as temps:
         for tmp, path in zip(temps, paths, strict=True):
             tmp.write_bytes(files[path])
 
 
-def _document_files(path, doc: dict) -> tuple[Path, dict]:
+def _document_files(path: PathLike, doc: Mapping[str, Any]) -> tuple[Path, dict[Path, bytes]]:
     """The JSON path of :func:`write_document` and ``{path: bytes}`` of its files."""
     json_path, npz_path = _paths(path)
     arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in doc.items() if isinstance(v, np.ndarray)}
-    head = {"format": doc["format"]} if "format" in doc else {}
+    head: dict[str, Any] = {"format": doc["format"]} if "format" in doc else {}
     if arrays:
         head["weights_file"] = npz_path.name
     body = {k: _plain(v) for k, v in doc.items() if k not in arrays and k not in head}
     text = json.dumps({**head, **body}, indent=2, allow_nan=True)
-    files = {}
+    files: dict[Path, bytes] = {}
     if arrays:
         buf = io.BytesIO()
         np.savez(buf, **arrays, allow_pickle=False)
@@ -111,7 +122,7 @@ def _document_files(path, doc: dict) -> tuple[Path, dict]:
     return json_path, files
 
 
-def write_document(path, doc: dict, *, inputs=(), overwrite: bool = True) -> Path:
+def write_document(path: PathLike, doc: Mapping[str, Any], *, inputs: Inputs = (), overwrite: bool = True) -> Path:
     """Write a plain-data document: its top-level arrays into ``<stem>.npz``, the rest as JSON.
 
     ``format`` (if present) stays the first key, followed by ``weights_file`` (the npz's
@@ -123,7 +134,7 @@ def write_document(path, doc: dict, *, inputs=(), overwrite: bool = True) -> Pat
     return json_path
 
 
-def read_document(path) -> dict:
+def read_document(path: PathLike) -> dict[str, Any]:
     """Inverse of :func:`write_document` (arrays as float64 ndarrays, ``allow_pickle=False``).
 
     Raises
@@ -158,7 +169,7 @@ def read_document(path) -> dict:
     return doc
 
 
-def model_document(model: NarxModel) -> dict:
+def model_document(model: NarxModel) -> dict[str, Any]:
     """The document of a NARX network (format :data:`FORMAT`, weights as arrays)."""
     return {
         "format": FORMAT,
@@ -171,7 +182,7 @@ def model_document(model: NarxModel) -> dict:
     }
 
 
-def model_from_document(doc: dict, name="model") -> NarxModel:
+def model_from_document(doc: Mapping[str, Any], name: str = "model") -> NarxModel:
     """Inverse of :func:`model_document` (``W``, ``V`` as arrays or lists).
 
     A ``provenance`` entry of the document is put into the model's ``info``.
@@ -205,7 +216,7 @@ def model_from_document(doc: dict, name="model") -> NarxModel:
     return model
 
 
-def check_model(model: NarxModel, name="model") -> None:
+def check_model(model: NarxModel, name: str = "model") -> None:
     """Refuse weights and scalings a model cannot be run with (ModelFileError naming ``name``):
     non-finite weights, an input scaling whose length is not the number of inputs, a scale
     that is not finite and > 0, an offset that is not finite."""
@@ -228,7 +239,7 @@ def check_model(model: NarxModel, name="model") -> None:
         raise ModelFileError(f"{name}: scaling.target_offset_bar = {s.target_offset_bar}; it must be finite")
 
 
-def save_model(path, model: NarxModel, provenance: dict | None = None) -> Path:
+def save_model(path: PathLike, model: NarxModel, provenance: dict[str, Any] | None = None) -> Path:
     """Write ``<stem>.json`` and ``<stem>.npz``.
 
     Parameters
@@ -247,7 +258,7 @@ def save_model(path, model: NarxModel, provenance: dict | None = None) -> Path:
     return write_document(path, {**model_document(model), "provenance": _plain(provenance or {})})
 
 
-def load_model(path) -> NarxModel:
+def load_model(path: PathLike) -> NarxModel:
     """Read a model written by :func:`save_model` (``allow_pickle=False``).
 
     Raises
@@ -290,7 +301,7 @@ BASELINES_SUFFIX = ".baselines"
 CURVES_SUFFIX = ".curves"
 
 
-def _stem(path) -> Path:
+def _stem(path: PathLike) -> Path:
     p = Path(path)
     return p.with_suffix("") if p.suffix == ".json" else p
 
@@ -299,7 +310,7 @@ def _with(stem: Path, suffix: str) -> Path:
     return stem.with_name(stem.name + suffix)
 
 
-def bundle_paths(stem) -> list[Path]:
+def bundle_paths(stem: PathLike) -> list[Path]:
     """Every file a bundle at ``stem`` may have (the estimator files, their npz, baselines, curves)."""
     stem = _stem(stem)
     suffixes = {s.suffix for s in BUNDLE_LAYOUT.values() if s.key is None}
@@ -307,8 +318,9 @@ def bundle_paths(stem) -> list[Path]:
     return sorted(set(paths) | {_with(stem, BASELINES_SUFFIX + ".json"), _with(stem, CURVES_SUFFIX + ".json")})
 
 
-def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: dict, *,
-                      sources=(), overwrite: bool = True) -> Path:
+def save_bundle_files(stem: PathLike, estimators: Mapping[EstimatorKind | str, Estimator], inputs: Iterable[str],
+                      curves: dict[str, Any], provenance: dict[str, Any], *, sources: Inputs = (),
+                      overwrite: bool = True) -> Path:
     """Write a bundle's files (plain JSON + npz, no pickle); returns the main JSON.
 
     Every file of the bundle appears together once all are written (atomically), or none;
@@ -333,14 +345,14 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
     ragd = EstimatorKind.RAGD
     if ragd not in estimators or estimators[ragd].kind != ragd.value:
         raise ValueError(f"a bundle needs its {ragd.label!r} estimator (the main file)")
-    shared = {"inputs": list(inputs)}
-    shared.update({s.key: None for s in BUNDLE_LAYOUT.values() if s.suffix == BASELINES_SUFFIX})
-    extra = {}
+    shared: dict[str, Any] = {"inputs": list(inputs)}
+    shared.update({s.key: None for s in BUNDLE_LAYOUT.values() if s.suffix == BASELINES_SUFFIX and s.key is not None})
+    extra: dict[str, dict[str, Any]] = {}
     main = None
-    files: dict = {}
+    files: dict[Path, bytes] = {}
     for name, est in estimators.items():
-        slot = BUNDLE_LAYOUT.get(name)
-        if slot is None or name.value != est.kind:
+        slot = BUNDLE_LAYOUT.get(name) if isinstance(name, EstimatorKind) else None
+        if slot is None or not isinstance(name, EstimatorKind) or name.value != est.kind:
             extra[label_of(name)] = {"kind": est.kind, **_plain(est.to_dict())}
         elif slot.key is None:
             path, more = _document_files(_with(stem, slot.suffix), {**est.to_dict(), "provenance": _plain(provenance)})
@@ -353,12 +365,13 @@ def save_bundle_files(stem, estimators: dict, inputs, curves: dict, provenance: 
         shared["estimators"] = extra
     files[_with(stem, BASELINES_SUFFIX + ".json")] = json.dumps(shared, indent=1).encode()
     files[_with(stem, CURVES_SUFFIX + ".json")] = json.dumps(curves).encode()
+    assert main is not None  # RAGD's slot is the main file, and RAGD is required
     files[main] = files.pop(main)  # moved into place last: a bundle without it does not load (a kill between)
     _write_files(files, sources, overwrite)
     return main
 
 
-def _estimator(cls, doc, file: Path, name: str):
+def _estimator(cls: type[Estimator], doc: object, file: Path, name: str) -> Estimator:
     """``cls.from_dict(doc)``; a malformed document is a ModelFileError naming the file and estimator."""
     if not isinstance(doc, dict):
         raise ModelFileError(f"{file}: estimator {name!r} is a JSON {type(doc).__name__}, expected an object")
@@ -372,7 +385,8 @@ def _estimator(cls, doc, file: Path, name: str):
                              "`crankpress train` writes") from exc
 
 
-def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
+def load_bundle_files(path: PathLike) -> tuple[dict[EstimatorKind | str, Estimator], tuple[str, ...] | None,
+                                                dict[str, Any], dict[str, Any]]:
     """Inverse of :func:`save_bundle_files` (``path``: the main JSON or the stem).
 
     Returns
@@ -402,7 +416,8 @@ def load_bundle_files(path) -> tuple[dict, tuple | None, dict, dict]:
     if not isinstance(shared, dict):
         raise ModelFileError(f"{base_path}: a JSON {type(shared).__name__}, expected the bundle's baselines "
                              "(a JSON object)")
-    estimators, provenance = {}, {}
+    estimators: dict[EstimatorKind | str, Estimator] = {}
+    provenance: dict[str, Any] = {}
     for name, slot in BUNDLE_LAYOUT.items():
         if slot.key is None:
             file = _with(stem, slot.suffix + ".json")

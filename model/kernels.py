@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 from llvmlite import ir
@@ -30,7 +31,7 @@ __all__ = ["push_inputs", "push_output", "forward", "closed_loop_kernel", "padde
 # ---- forward pass ------------------------------------------------------------------
 
 @njit_inline
-def push_inputs(x, u_t, n_inputs, d):
+def push_inputs(x: np.ndarray, u_t: np.ndarray, n_inputs: int, d: int) -> None:
     """Shift each input's delay line by one and insert ``u(t)``."""
     for i in range(n_inputs):
         base = 1 + i * (d + 1)
@@ -40,7 +41,7 @@ def push_inputs(x, u_t, n_inputs, d):
 
 
 @njit_inline
-def push_output(x, y_t, fb, l_out):
+def push_output(x: np.ndarray, y_t: float, fb: int, l_out: int) -> None:
     """Shift the output delay line by one and insert ``y(t)``."""
     for k in range(l_out - 1, 0, -1):
         x[fb + k] = x[fb + k - 1]
@@ -162,7 +163,7 @@ def _matvec_add(WT, x, q0, q1, s):
 
 
 @njit_inline
-def forward(WT, V, x, s, h):
+def forward(WT: np.ndarray, V: np.ndarray, x: np.ndarray, s: np.ndarray, h: np.ndarray) -> float:
     """Hidden activations into ``h`` and the output ``y = V . [1, h]``.
 
     ``WT`` is the transposed hidden weight matrix, shape (n, m), so the inner loops run
@@ -280,7 +281,7 @@ def _cl_step(WT, V, e, yd, y1, fb, l_out, s, g, consts):
 
 
 @functools.cache
-def closed_loop_kernel(n_inputs: int, d: int, l_out: int):
+def closed_loop_kernel(n_inputs: int, d: int, l_out: int) -> Callable[..., None]:
     """The closed-loop kernel compiled for one regressor layout (on-disk cache per layout).
 
     ``kernel(WT, V, us, x, y_out, consts)`` runs over ``us`` (scaled, (T, n_inputs)) from
@@ -339,7 +340,7 @@ def closed_loop_kernel(n_inputs: int, d: int, l_out: int):
     return kernel
 
 
-def padded_weights(W, V):
+def padded_weights(W: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``W.T`` and ``V`` with zero neurons appended up to a multiple of 8 (exact: a zero
     neuron has ``h = 1/2`` and output weight 0)."""
     W = np.asarray(W, dtype=np.float64)
@@ -493,8 +494,9 @@ def _rtrl_step(WT, x, h, a, c, l_fb, DV, DW2, pos, clip, G):
 
 
 @njit
-def ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
-                       WT_sum, V_sum, stats):
+def ragd_presentation(WT: np.ndarray, V: np.ndarray, us: np.ndarray, ds: np.ndarray, x: np.ndarray,
+                      DV: np.ndarray, DW: np.ndarray, pos_arr: np.ndarray, hyp: np.ndarray, teacher_forced: bool,
+                      WT_sum: np.ndarray, V_sum: np.ndarray, stats: np.ndarray) -> None:
     """Present one block (T samples) once, updating weights sample by sample.
 
     ``WT`` is the transposed hidden weight matrix (n, m). ``x``, ``DV``, ``DW``,
@@ -560,7 +562,9 @@ def ragd_presentation(WT, V, us, ds, x, DV, DW, pos_arr, hyp, teacher_forced,
 
 
 @njit
-def closed_loop_derivatives_kernel(WT, V, us, x, DV, DW, y_out, dV_out, dWT_out):
+def closed_loop_derivatives_kernel(WT: np.ndarray, V: np.ndarray, us: np.ndarray, x: np.ndarray, DV: np.ndarray,
+                                   DW: np.ndarray, y_out: np.ndarray, dV_out: np.ndarray,
+                                   dWT_out: np.ndarray) -> None:
     """Fixed-weight closed loop with RTRL total derivatives of every output.
 
     ``dV_out[t] = dy(t)/dV`` (T, m + 1) and ``dWT_out[t] = dy(t)/dW^T`` (T, n, m).

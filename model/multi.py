@@ -11,11 +11,19 @@ description go into the bundle's provenance under :data:`VALIDITY_KEY`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .workflow import Split
+from .workflow import Bundle, EstimatorKey, Split
+
+if TYPE_CHECKING:
+    from ..engine import EngineDescription
+    from ..process.dataset import CycleSet
+    from .evaluate import CycleErrors
+    from .narx import Scaling
 
 #: Provenance key of the validity range in a model bundle.
 VALIDITY_KEY = "validity"
@@ -28,7 +36,7 @@ LOAD_MARGIN = 0.05
 LOAD_MARGIN_MIN_NM = 0.5
 
 
-def concat_cycle_sets(sets, names=None):
+def concat_cycle_sets(sets: Sequence[CycleSet], names: Sequence[str] | None = None) -> CycleSet:
     """One CycleSet holding the cycles of several (metadata of the first).
 
     Raises ValueError naming the recordings (``names``) when their cycles do not line up
@@ -46,7 +54,7 @@ def concat_cycle_sets(sets, names=None):
                              f"{first.step_deg:g} deg, cylinders {list(first.cylinders)}: process every recording "
                              "of one model with the same angle step and the same indicated cylinders")
 
-    def cat(name):
+    def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(c, name) for c in sets])
 
     metrics = {k: np.concatenate([c.metrics[k] for c in sets]) for k in first.metrics}
@@ -55,7 +63,7 @@ def concat_cycle_sets(sets, names=None):
                     cat("pressure_bar"), metrics, (), dict(first.metadata), times, tuple(first.cylinders))
 
 
-def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
+def grid_scaling(u_train: np.ndarray, d_train: np.ndarray, inputs: Sequence[str], how: str = "mean") -> Scaling:
     """Scaling over several operating points: zero mean / unit std, except the velocity.
 
     Pooled over a grid of speeds, the velocity's standard deviation is the spread of the
@@ -79,7 +87,7 @@ def grid_scaling(u_train, d_train, inputs, how: str = "mean"):
     return replace(sc, input_scale=scale)
 
 
-def interleaved_blocks(train_per_point, block_cycles: int) -> np.ndarray:
+def interleaved_blocks(train_per_point: Sequence[np.ndarray], block_cycles: int) -> np.ndarray:
     """Training indices of several points in interleaved blocks of ``block_cycles``.
 
     ``train_per_point``: one index array per point. Returns point A block 1, point B
@@ -109,22 +117,27 @@ class MultiSplit:
         Index of the held-out recording (validation and test only).
     """
 
-    cycles: object
+    cycles: CycleSet
     split: Split
-    parts: list
+    parts: list[Split]
     offsets: np.ndarray
     holdout: int | None
 
 
-def multi_split(sets, *, n_train: int, n_val: int, gap: int, block_cycles: int, holdout: int | None = None,
-                names=None) -> MultiSplit:
+def multi_split(sets: Sequence[CycleSet], *, n_train: int, n_val: int, gap: int, block_cycles: int,
+                holdout: int | None = None, names: Sequence[str] | None = None) -> MultiSplit:
     """Split every recording by :meth:`Split.sequential` and concatenate them.
 
     The held-out recording (index ``holdout``) trains on nothing: its first ``n_val``
     cycles join the validation cycles, those after ``gap`` more are its test cycles.
     """
     names = list(names) if names is not None else [f"recording {i + 1}" for i in range(len(sets))]
-    parts, train, val, test, offsets, off = [], [], [], [], [], 0
+    parts: list[Split] = []
+    train: list[np.ndarray] = []
+    val: list[np.ndarray] = []
+    test: list[np.ndarray] = []
+    offsets: list[int] = []
+    off = 0
     for i, (c, name) in enumerate(zip(sets, names, strict=True)):
         try:
             part = Split.sequential(len(c), 0 if i == holdout else n_train, n_val, gap)
@@ -143,18 +156,19 @@ def multi_split(sets, *, n_train: int, n_val: int, gap: int, block_cycles: int, 
 
 # ---------------------------------------------------------------- validity range
 
-def cycle_speed_rpm(cs) -> np.ndarray:
+def cycle_speed_rpm(cs: CycleSet) -> np.ndarray:
     """Mean crank speed of every cycle, rpm."""
     return np.mean(cs.omega_rad_s, axis=1) * 60.0 / (2.0 * np.pi)
 
 
-def recording_load_nm(cs) -> float | None:
+def recording_load_nm(cs: CycleSet) -> float | None:
     """The recording's load from its ``test_point`` metadata (None when it does not say)."""
     load = (cs.metadata.get("test_point") or {}).get("load_nm")
     return None if load is None else float(load)
 
 
-def validity_range(sets, train_parts, engine) -> dict:
+def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
+                   engine: EngineDescription) -> dict[str, Any]:
     """Plain-data validity range of a model trained on the ``train_parts`` cycles of ``sets``.
 
     ``speed_rpm``: [min, max] of the training cycles' mean speeds; ``load_nm``: [min, max]
@@ -163,12 +177,13 @@ def validity_range(sets, train_parts, engine) -> dict:
     """
     speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
     loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
+    known = [v for v in loads if v is not None]
     return {"speed_rpm": [float(speeds.min()), float(speeds.max())],
-            "load_nm": None if any(v is None for v in loads) else [min(loads), max(loads)],
+            "load_nm": None if len(known) != len(loads) else [min(known), max(known)],
             "engine": engine.to_metadata()}
 
 
-def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
+def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.ndarray, list[str]]:
     """Which cycles of ``cs`` lie outside a model's validity range, and why.
 
     Returns ``(flags, reasons)``: a boolean per cycle (its mean speed outside the trained
@@ -176,7 +191,7 @@ def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
     trained load range), and one sentence per reason. No range (an older model): no flags.
     """
     flags = np.zeros(len(cs), dtype=bool)
-    reasons = []
+    reasons: list[str] = []
     if not validity:
         return flags, reasons
     lo, hi = validity["speed_rpm"]  # checked by validity_of
@@ -195,13 +210,13 @@ def outside_range(validity: dict | None, cs) -> tuple[np.ndarray, list]:
     return flags, reasons
 
 
-def _pair(v) -> bool:
+def _pair(v: object) -> bool:
     return (isinstance(v, (list, tuple)) and len(v) == 2
             and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
             and v[0] <= v[1])
 
 
-def validity_of(bundle) -> dict | None:
+def validity_of(bundle: Bundle) -> dict[str, Any] | None:
     """The bundle's validity range (None for models trained before it was recorded).
 
     Raises ValueError when it is there but not what :func:`validity_range` writes (a
@@ -223,7 +238,7 @@ def validity_of(bundle) -> dict | None:
 
 # ---------------------------------------------------------------- scoring per point
 
-def pooled_errors(per_cycle_list):
+def pooled_errors(per_cycle_list: Sequence[CycleErrors]) -> CycleErrors:
     """One :class:`~crankpress.model.evaluate.CycleErrors` of several (same cylinder columns)."""
     from dataclasses import fields
 
@@ -233,7 +248,8 @@ def pooled_errors(per_cycle_list):
                          for f in fields(CycleErrors)))
 
 
-def evaluate_points(bundle, sets, indices) -> tuple[list, dict | None]:
+def evaluate_points(bundle: Bundle, sets: Sequence[CycleSet], indices: Sequence[np.ndarray]
+                    ) -> tuple[list[dict[EstimatorKey, dict[str, Any]]], dict[EstimatorKey, dict[str, Any]] | None]:
     """Summaries per recording (its cycles at ``indices[i]``, closed loop over that recording
     alone) and of all scored cycles pooled (None when the recordings indicate different
     cylinders).
@@ -244,7 +260,8 @@ def evaluate_points(bundle, sets, indices) -> tuple[list, dict | None]:
     from .evaluate import summarise
     from .workflow import evaluate
 
-    per_point, errors = [], []
+    per_point: list[dict[EstimatorKey, dict[str, Any]]] = []
+    errors: list[dict[EstimatorKey, CycleErrors]] = []
     for cs, index in zip(sets, indices, strict=True):
         summ, per_cycle = evaluate(bundle, cs, index)
         per_point.append(summ)

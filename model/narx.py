@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class NarxConfig:
     n_hidden: int = 24
     input_names: tuple = ("alpha_rad_s2",)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.n_inputs < 1 or self.input_delay < 0 or self.output_delay < 1:
             raise ValueError("need n_inputs >= 1, input_delay >= 0, output_delay >= 1")
         if self.n_hidden < 1:
@@ -97,7 +98,7 @@ class NarxConfig:
         """Index in ``x`` of ``y(t-1)``; ``y(t-k)`` sits at ``feedback_index + k - 1``."""
         return 1 + self.n_inputs * (self.input_delay + 1)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
         return {
             "n_inputs": self.n_inputs,
@@ -108,7 +109,7 @@ class NarxConfig:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> NarxConfig:
+    def from_dict(cls, data: dict[str, Any]) -> NarxConfig:
         """Inverse of :meth:`to_dict`."""
         return cls(
             n_inputs=int(data["n_inputs"]),
@@ -137,7 +138,7 @@ class Scaling:
     target_scale_bar: float
 
     @classmethod
-    def fit(cls, u, d_bar) -> Scaling:
+    def fit(cls, u: np.ndarray, d_bar: np.ndarray) -> Scaling:
         """Zero mean, unit standard deviation of each input and of the target.
 
         Parameters
@@ -154,7 +155,7 @@ class Scaling:
         d_scale = float(d.std()) or 1.0
         return cls(u2.mean(axis=0), scale, float(d.mean()), d_scale)
 
-    def scale_inputs(self, u) -> np.ndarray:
+    def scale_inputs(self, u: np.ndarray) -> np.ndarray:
         """Scaled inputs, float64 C-contiguous, shape ``(n_samples, n_inputs)``."""
         u2 = flatten_inputs(u)
         if u2.shape[1] != self.input_offset.shape[0]:
@@ -163,16 +164,16 @@ class Scaling:
             )
         return np.ascontiguousarray((u2 - self.input_offset) / self.input_scale)
 
-    def scale_target(self, d_bar) -> np.ndarray:
+    def scale_target(self, d_bar: np.ndarray) -> np.ndarray:
         """Scaled target, float64, flattened to ``(n_samples,)``."""
         d = np.asarray(d_bar, dtype=np.float64).ravel()
         return np.ascontiguousarray((d - self.target_offset_bar) / self.target_scale_bar)
 
-    def unscale_target(self, y_scaled) -> np.ndarray:
+    def unscale_target(self, y_scaled: np.ndarray) -> np.ndarray:
         """Pressure in bar from the scaled network output."""
         return np.asarray(y_scaled) * self.target_scale_bar + self.target_offset_bar
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
         return {
             "input_offset": [float(v) for v in self.input_offset],
@@ -182,7 +183,7 @@ class Scaling:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> Scaling:
+    def from_dict(cls, data: dict[str, Any]) -> Scaling:
         """Inverse of :meth:`to_dict`."""
         return cls(
             np.asarray(data["input_offset"], dtype=np.float64),
@@ -212,16 +213,16 @@ class NarxModel:
     scaling: Scaling
     W: np.ndarray
     V: np.ndarray
-    info: dict = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         m, n = self.config.n_hidden, self.config.n_regressors
         if self.W.shape != (m, n):
             raise ValueError(f"W must have shape {(m, n)}, got {self.W.shape}")
         if self.V.shape != (m + 1,):
             raise ValueError(f"V must have shape {(m + 1,)}, got {self.V.shape}")
 
-    def with_weights(self, W, V, **info) -> NarxModel:
+    def with_weights(self, W: np.ndarray, V: np.ndarray, **info: Any) -> NarxModel:
         """Copy with other weights (and ``info`` entries added)."""
         return replace(self, W=np.array(W, dtype=np.float64), V=np.array(V, dtype=np.float64),
                        info={**self.info, **info})
@@ -238,7 +239,7 @@ class NarxState:
     regressor: np.ndarray
 
 
-def flatten_inputs(u) -> np.ndarray:
+def flatten_inputs(u: np.ndarray) -> np.ndarray:
     """Inputs as float64 ``(n_samples, n_inputs)``; accepts (n_cycles, spc, k), (n, k), (n,)."""
     a = np.asarray(u, dtype=np.float64)
     if a.ndim == 1:
@@ -269,13 +270,13 @@ def init_weights(config: NarxConfig, seed: int = 0, *, w_range: float = 0.5,
     return W, V
 
 
-def init_model(config: NarxConfig, scaling: Scaling, seed: int = 0, **kwargs) -> NarxModel:
+def init_model(config: NarxConfig, scaling: Scaling, seed: int = 0, **kwargs: float) -> NarxModel:
     """A model with :func:`init_weights`."""
     W, V = init_weights(config, seed, **kwargs)
     return NarxModel(config, scaling, W, V, {"init_seed": int(seed)})
 
 
-def initial_state(model_or_config) -> NarxState:
+def initial_state(model_or_config: NarxModel | NarxConfig) -> NarxState:
     """Zero delay lines (scaled inputs and outputs at their means)."""
     cfg = model_or_config.config if isinstance(model_or_config, NarxModel) else model_or_config
     x = np.zeros(cfg.n_regressors)
@@ -283,7 +284,8 @@ def initial_state(model_or_config) -> NarxState:
     return NarxState(x)
 
 
-def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
+def predict_scaled(W: np.ndarray, V: np.ndarray, config: NarxConfig, us: np.ndarray,
+                   regressor: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop output in scaled units (the trainers' validation path).
 
     Parameters
@@ -312,7 +314,7 @@ def predict_scaled(W, V, config: NarxConfig, us, regressor=None):
     return y, x
 
 
-def predict_stream(model: NarxModel, state: NarxState, u_block) -> tuple[NarxState, np.ndarray]:
+def predict_stream(model: NarxModel, state: NarxState, u_block: np.ndarray) -> tuple[NarxState, np.ndarray]:
     """Process one block of a live stream: ``(state, block) -> (state, pressure)``.
 
     Parameters
@@ -339,7 +341,7 @@ def predict_stream(model: NarxModel, state: NarxState, u_block) -> tuple[NarxSta
     return NarxState(x), model.scaling.unscale_target(y)
 
 
-def predict_closed_loop(model: NarxModel, u) -> np.ndarray:
+def predict_closed_loop(model: NarxModel, u: np.ndarray) -> np.ndarray:
     """Closed-loop reconstruction of a whole record from zero delay lines.
 
     Parameters

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -12,7 +14,11 @@ from ..recording import blocks as B
 from ..recording.recorder import Recorder
 from .estimator import EstimatorKind, label_of
 from .evaluate import cycle_errors
-from .workflow import cycle_theta0_deg, input_arrays, load_bundle
+from .workflow import Bundle, cycle_theta0_deg, input_arrays, load_bundle
+
+if TYPE_CHECKING:
+    from ..engine import EngineDescription
+    from ..process.dataset import CycleSet
 
 PREDICTED_MERGED_TOPIC = "/model/merged"
 PREDICTED_CYCLES_TOPIC = "/model/cycles"
@@ -21,7 +27,7 @@ EVENTS_TOPIC = "/events"
 OUTSIDE_KIND = "outside_validity"
 
 
-def outside_markers(bundle, cs):
+def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[list[B.Marker], list[str]]:
     """A Marker per cycle of ``cs`` outside the model's validity range
     (:func:`crankpress.model.multi.outside_range`), and the reasons.
 
@@ -39,7 +45,8 @@ def outside_markers(bundle, cs):
     return markers, reasons
 
 
-def predicted_blocks(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD):
+def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKind = EstimatorKind.RAGD
+                     ) -> Iterator[tuple[str, B.MergedPressure | B.CycleMetrics]]:
     """Blocks of the reconstruction: MergedPressure per cycle and CycleMetrics per cylinder.
 
     Yields ``(topic, block)``; the measured merged trace is written beside it. The
@@ -52,8 +59,12 @@ def predicted_blocks(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD):
                      firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg,
                      geometry=cs.engine.corrected_geometry(), p_cyl_meas_bar=cs.pressure_bar)
     nan = float("nan")
+    times = cs.time_s
+    if times is None:
+        raise ValueError("the cycles carry no times (time_s); process the recording again")
+    assert m.imep_pred_bar is not None and m.mfb50_pred_deg is not None  # computed: the geometry is given
     for i, k in enumerate(cs.cycles):
-        t0 = float(cs.time_s[i])
+        t0 = float(times[i])
         theta0 = float(cs.theta_deg[i, 0])
         yield PREDICTED_MERGED_TOPIC, B.MergedPressure(int(k), theta0, cs.step_deg, pred[i].astype(np.float64), t0)
         yield "/derived/merged", B.MergedPressure(int(k), theta0, cs.step_deg, cs.merged_bar[i], t0)
@@ -66,8 +77,9 @@ def predicted_blocks(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD):
                 mfb90_deg=nan, time_s=t0, source=label_of(method))
 
 
-def write_predictions(model_path, processed_path, out_path, *, overwrite: bool = False, engine=None,
-                      warn=None) -> int:
+def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
+                      overwrite: bool = False, engine: tuple[EngineDescription, str] | None = None,
+                      warn: Callable[[str], None] | None = None) -> int:
     """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
 
     Cycles outside the model's validity range get a Marker on ``/events``
@@ -106,7 +118,8 @@ def write_predictions(model_path, processed_path, out_path, *, overwrite: bool =
     return len(cs)
 
 
-def reconstruct(model_path, derived_blocks, method: EstimatorKind = EstimatorKind.RAGD, warn=None) -> dict:
+def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], method: EstimatorKind = EstimatorKind.RAGD,
+                warn: Callable[[str], None] | None = None) -> dict[str, np.ndarray]:
     """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for derived blocks.
 
     Per-cycle errors are the mean over the cylinders of that cycle. ``warn(text)`` is
@@ -123,7 +136,8 @@ def reconstruct(model_path, derived_blocks, method: EstimatorKind = EstimatorKin
     return reconstruction_arrays(bundle, cs, method)
 
 
-def reconstruction_arrays(bundle, cs, method: EstimatorKind = EstimatorKind.RAGD, index=None) -> dict:
+def reconstruction_arrays(bundle: Bundle, cs: CycleSet, method: EstimatorKind = EstimatorKind.RAGD,
+                          index: Sequence[int] | np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Target and reconstructed traces of a CycleSet (cycles at ``index``), for the viewer."""
     sel = np.arange(len(cs)) if index is None else np.asarray(index)
     pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))[sel]

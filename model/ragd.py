@@ -30,16 +30,15 @@ True
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.model import kernels as K
 from crankpress.model import narx as N
-from crankpress.model.estimator import EstimatorKind
+from crankpress.model.estimator import Estimator, EstimatorKind, Progress
 from crankpress.model.evaluate import cycle_errors, summarise
 from crankpress.model.io import FORMAT, FORMAT_PRIOR, ModelFileError, model_document, model_from_document
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling, init_weights, initial_state, predict_scaled
@@ -108,7 +107,7 @@ class RagdConfig:
     firing_tdc_deg: tuple = FIRING_TDC_DEG
     window_deg: float = 240.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.block_schedule not in ("repeat", "rotate"):
             raise ValueError(f"block_schedule must be 'repeat' or 'rotate', "
                              f"got {self.block_schedule!r}")
@@ -141,12 +140,12 @@ class TrainResult:
 
     model: NarxModel
     best_epoch: int
-    curves: dict = field(default_factory=dict)
+    curves: dict[str, np.ndarray] = field(default_factory=dict)
     final_W: np.ndarray | None = None
     final_V: np.ndarray | None = None
 
 
-def _as_cycles(u, d):
+def _as_cycles(u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = np.asarray(u, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64)
     if u.ndim == 2:
@@ -157,9 +156,10 @@ def _as_cycles(u, d):
     return u, d
 
 
-def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
-                      theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
-                      firing_tdc_deg=FIRING_TDC_DEG, window_deg: float = 240.0, base_val=None) -> dict:
+def validation_scores(W: np.ndarray, V: np.ndarray, config: NarxConfig, scaling: Scaling, us_val: np.ndarray,
+                      d_val: np.ndarray, theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
+                      firing_tdc_deg: tuple[float, ...] = FIRING_TDC_DEG, window_deg: float = 240.0,
+                      base_val: np.ndarray | None = None) -> dict[str, float]:
     """Closed-loop figures of static weights on validation cycles (from zero state); the
     grid and engine arguments as :func:`crankpress.model.evaluate.cycle_errors`.
     ``base_val`` (bar, shape of ``d_val``): a prior's pressure the network's output is added
@@ -176,10 +176,10 @@ def validation_scores(W, V, config: NarxConfig, scaling: Scaling, us_val, d_val,
             "theta_abs_deg": s["theta_err_deg"]["mean_abs"]}
 
 
-def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = None,
-               config: RagdConfig | None = None, *, teacher_forced: bool = False,
-               scaling: Scaling | None = None, base_train=None, base_val=None,
-               progress: Callable[[int, float, float], None] | None = None) -> TrainResult:
+def train_narx(u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray, d_val: np.ndarray,
+               narx_config: NarxConfig | None = None, config: RagdConfig | None = None, *,
+               teacher_forced: bool = False, scaling: Scaling | None = None, base_train: np.ndarray | None = None,
+               base_val: np.ndarray | None = None, progress: Progress | None = None) -> TrainResult:
     """Train a NARX network online, epoch by epoch, with best-epoch selection.
 
     Parameters
@@ -285,9 +285,9 @@ def train_narx(u_train, d_train, u_val, d_val, narx_config: NarxConfig | None = 
     return TrainResult(model, int(best[1]), curves, np.ascontiguousarray(WT.T), V.copy())
 
 
-def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
-               narx_config: NarxConfig | None = None, *, scaling: Scaling | None = None,
-               progress: Callable[[int, float, float], None] | None = None) -> TrainResult:
+def train_ragd(u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray, d_val: np.ndarray,
+               config: RagdConfig | None = None, narx_config: NarxConfig | None = None, *,
+               scaling: Scaling | None = None, progress: Progress | None = None) -> TrainResult:
     """RAGD (closed-loop, fully recurrent) training; see :func:`train_narx`."""
     return train_narx(u_train, d_train, u_val, d_val, narx_config, config,
                       teacher_forced=False, scaling=scaling, progress=progress)
@@ -297,7 +297,7 @@ def train_ragd(u_train, d_train, u_val, d_val, config: RagdConfig | None = None,
 class PriorState:
     """Streaming state of a network on a prior: the prior's state and the network's."""
 
-    prior: object
+    prior: Any
     network: N.NarxState
 
 
@@ -341,9 +341,10 @@ class RagdEstimator:
     scaling: Scaling | None = None
     model: NarxModel | None = None
     result: TrainResult | None = field(default=None, repr=False)
-    prior: object = None
+    prior: Estimator | None = None
 
-    def fit(self, u_train, d_train, u_val=None, d_val=None, *, progress=None) -> RagdEstimator:
+    def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> RagdEstimator:
         """Train by :func:`train_narx`; the validation cycles choose the epoch (required)."""
         if u_val is None or d_val is None:
             raise ValueError(f"{type(self).__name__} chooses its epoch on validation cycles: give u_val and d_val")
@@ -365,18 +366,18 @@ class RagdEstimator:
             raise ValueError(f"{type(self).__name__} is not trained: call fit() or from_dict() first")
         return self.model
 
-    def predict(self, u) -> np.ndarray:
+    def predict(self, u: np.ndarray) -> np.ndarray:
         """Closed loop from zero delay lines, :func:`crankpress.model.narx.predict_closed_loop`
         (plus the prior's pressure, if any)."""
         p = N.predict_closed_loop(self._trained(), u)
         return p if self.prior is None else self.prior.predict(u) + p
 
-    def initial_state(self):
+    def initial_state(self) -> N.NarxState | PriorState:
         """Zero delay lines (with a prior: :class:`PriorState` of both starts)."""
         state = N.initial_state(self._trained())
         return state if self.prior is None else PriorState(self.prior.initial_state(), state)
 
-    def predict_stream(self, state, u_block) -> tuple[object, np.ndarray]:
+    def predict_stream(self, state: Any, u_block: np.ndarray) -> tuple[Any, np.ndarray]:
         """One block, :func:`crankpress.model.narx.predict_stream` (bit-exact for any cut)."""
         if self.prior is None:
             return N.predict_stream(self._trained(), state, u_block)
@@ -384,7 +385,7 @@ class RagdEstimator:
         ns, p1 = N.predict_stream(self._trained(), state.network, u_block)
         return PriorState(ps, ns), p0 + p1
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """The network's document (format ``crankpress.narx/1``, weights ``W``, ``V`` as arrays);
         with a prior, format ``crankpress.narx/2`` and the prior's document under ``prior``
         (``{"kind": ..., **to_dict()}``)."""
@@ -397,7 +398,7 @@ class RagdEstimator:
         return doc
 
     @classmethod
-    def from_dict(cls, data: dict) -> RagdEstimator:
+    def from_dict(cls, data: dict[str, Any]) -> RagdEstimator:
         """Inverse of :meth:`to_dict` (a model file's content)."""
         prior = None
         if data.get("format") == FORMAT_PRIOR:
@@ -415,7 +416,8 @@ class RagdEstimator:
         return cls(model.config, scaling=model.scaling, model=model, prior=prior)
 
 
-def closed_loop_derivatives(W, V, config: NarxConfig, us):
+def closed_loop_derivatives(W: np.ndarray, V: np.ndarray, config: NarxConfig,
+                            us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-loop outputs and their RTRL total derivatives at fixed weights.
 
     Parameters

@@ -15,17 +15,30 @@ over them. Its files (:func:`save_bundle`, :func:`load_bundle`; layout in
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
-from .estimator import EstimatorKind, label_of
+from .estimator import Estimator, EstimatorKind, Progress, label_of
 from .evaluate import cycle_errors, summarise
 from .io import load_bundle_files, save_bundle_files
 from .narx import NarxConfig, Scaling
 from .ragd import RagdConfig, RagdEstimator
+
+if TYPE_CHECKING:
+    from ..engine import EngineGeometry
+    from ..process.dataset import CycleSet
+    from .evaluate import CycleErrors
+    from .narx import NarxModel
+
+#: ``progress(label, epoch, train_rmse_bar, val_rmse_bar)`` of :func:`train_bundle`, ``label`` the method's.
+LabelledProgress = Callable[[str, int, float, float], None]
+#: How a bundle keys its estimators: an :class:`EstimatorKind`, or the name a file gave an extra one.
+EstimatorKey = EstimatorKind | str
 
 #: Input name (CLI) -> (CycleSet attribute or method, name with unit stored in the model).
 INPUTS = {
@@ -59,7 +72,7 @@ def parse_prior(text: str) -> EstimatorKind | None:
     return spellings[text]
 
 
-def input_arrays(cs, names) -> np.ndarray:
+def input_arrays(cs: CycleSet, names: Iterable[str]) -> np.ndarray:
     """Exogenous inputs (n_cycles, samples, n_inputs) of a CycleSet by short names."""
     cols = []
     for name in names:
@@ -70,7 +83,7 @@ def input_arrays(cs, names) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def cycle_theta0_deg(cs) -> float:
+def cycle_theta0_deg(cs: CycleSet) -> float:
     """Angle of sample 0 of each cycle relative to its cycle (e.g. -120 deg)."""
     a = float(cs.theta_deg[0, 0])
     if len(cs.cycles):  # the window of engine cycle k starts 720 k after that of cycle 0
@@ -117,17 +130,17 @@ class Bundle:
         Plain data: recording, split, inputs.
     """
 
-    estimators: dict
-    inputs: tuple
-    curves: dict = field(default_factory=dict)
-    provenance: dict = field(default_factory=dict)
+    estimators: dict[EstimatorKey, Estimator]
+    inputs: tuple[str, ...]
+    curves: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def model(self):
+    def model(self) -> NarxModel:
         """The RAGD network (:class:`crankpress.model.narx.NarxModel`)."""
-        return self.estimators[EstimatorKind.RAGD].model
+        return _ragd_model(self.estimators)
 
-    def curves_of(self, kind: EstimatorKind = EstimatorKind.RAGD) -> dict:
+    def curves_of(self, kind: EstimatorKind = EstimatorKind.RAGD) -> dict[str, list[float]]:
         """Per-epoch training curves of an epoch-wise trainer (``train_rmse_bar``, ``val_rmse_bar``, ...)."""
         return self.curves[kind.label]
 
@@ -137,14 +150,25 @@ class Bundle:
         return self.curves.get(f"{EstimatorKind.RAGD.value}_best_epoch")
 
 
-def _kinematic_columns(inputs) -> dict:
+def _ragd_model(estimators: dict[EstimatorKey, Estimator]) -> NarxModel:
+    ragd = estimators[EstimatorKind.RAGD]
+    assert isinstance(ragd, RagdEstimator) and ragd.model is not None, "a bundle's RAGD is trained"
+    return ragd.model
+
+
+class _KinematicColumns(TypedDict):
+    omega_index: int | None
+    alpha_index: int | None
+
+
+def _kinematic_columns(inputs: Sequence[str]) -> _KinematicColumns:
     """``omega_index`` / ``alpha_index`` of an inverse model on ``inputs`` (None when absent)."""
     omega = [i for i, n in enumerate(inputs) if n == "omega"]
     alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
     return {"omega_index": omega[0] if omega else None, "alpha_index": alpha[0] if alpha else None}
 
 
-def make_prior(prior: EstimatorKind | None, inputs, step_deg: float):
+def make_prior(prior: EstimatorKind | None, inputs: Sequence[str], step_deg: float) -> Estimator | None:
     """The untrained prior ``prior`` (a key of :data:`PRIORS`) on ``inputs``; None for None."""
     if prior not in PRIORS:
         raise ValueError(f"unknown prior {prior!r}; choose from {', '.join(map(prior_cli, PRIORS))}")
@@ -153,12 +177,15 @@ def make_prior(prior: EstimatorKind | None, inputs, step_deg: float):
     cols = _kinematic_columns(inputs)
     if cols["omega_index"] is None and cols["alpha_index"] is None:
         raise ValueError(f"the {prior.cli} prior needs omega or alpha among the inputs, got {', '.join(inputs)}")
-    return prior.estimator_class(**cols, step_deg=step_deg)
+    cls = prior.estimator_class
+    assert issubclass(cls, InverseModel)  # every prior of PRIORS is an inverse model on speed and acceleration
+    return cls(**cols, step_deg=step_deg)
 
 
-def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float, step_deg: float,
-                       baselines: bool = True, scaling: Scaling | None = None, geometry=None,
-                       prior: EstimatorKind | None = None) -> dict:
+def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float,
+                       step_deg: float, baselines: bool = True, scaling: Scaling | None = None,
+                       geometry: EngineGeometry | None = None,
+                       prior: EstimatorKind | None = None) -> dict[EstimatorKey, Estimator]:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     RAGD on the prior ``prior`` (:data:`PRIORS`). Teacher forcing (same network and
@@ -169,7 +196,8 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
     the inputs, unless ``baselines`` is false.
     """
     K = EstimatorKind
-    est = {K.RAGD: RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg))}
+    est: dict[EstimatorKey, Estimator] = {
+        K.RAGD: RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg))}
     if baselines:
         est[K.TEACHER_FORCED] = TeacherForced(narx, ragd, scaling)
         alpha = [i for i, n in enumerate(inputs) if n.startswith("alpha")]
@@ -183,9 +211,10 @@ def default_estimators(inputs, *, narx: NarxConfig, ragd: RagdConfig, theta0_deg
     return est
 
 
-def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, narx: NarxConfig | None = None,
-                 ragd: RagdConfig | None = None, baselines: bool = True, progress=None, provenance=None,
-                 scaling: Scaling | None = None, estimators: dict | None = None,
+def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split: Split | None = None, *,
+                 narx: NarxConfig | None = None, ragd: RagdConfig | None = None, baselines: bool = True,
+                 progress: LabelledProgress | None = None, provenance: dict[str, Any] | None = None,
+                 scaling: Scaling | None = None, estimators: dict[EstimatorKey, Estimator] | None = None,
                  prior: EstimatorKind | None = None) -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
@@ -203,19 +232,19 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
     if estimators is None:
         names = tuple(INPUTS[n][1] for n in inputs)
         # the epoch is chosen on the data's own grid and cylinders, whatever the caller's config says
-        grid = dict(theta0_deg=theta0, step_deg=float(cs.step_deg),
+        grid: dict[str, Any] = dict(theta0_deg=theta0, step_deg=float(cs.step_deg),
                     firing_tdc_deg=tuple(float(t) for t in cs.firing_tdc_deg), window_deg=float(cs.owner_window_deg))
         estimators = default_estimators(
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
             ragd=replace(ragd or RagdConfig(), **grid), theta0_deg=theta0, step_deg=cs.step_deg,
             baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry(), prior=prior)
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
-    curves = {}
+    curves: dict[str, Any] = {}
     for name, est in estimators.items():
         label = label_of(name)
-        est.fit(utr, dtr, uval, dval,
-                progress=(lambda e, t, v, label=label: progress(label, e, t, v)) if progress else None)
+        est.fit(utr, dtr, uval, dval, progress=_labelled(progress, label))
         if isinstance(est, RagdEstimator):
+            assert est.result is not None  # set by fit
             curves[label] = {k: v.tolist() for k, v in est.result.curves.items()}
             curves[f"{est.kind}_best_epoch"] = est.result.best_epoch
     prov = dict(provenance or {})
@@ -225,6 +254,13 @@ def train_bundle(cs, inputs=("alpha", "omega"), split: Split | None = None, *, n
                  "val_cycles": [int(c) for c in cs.cycles[split.val]],
                  "test_cycles": [int(c) for c in cs.cycles[split.test]]})
     return Bundle(dict(estimators), tuple(inputs), curves, prov)
+
+
+def _labelled(progress: LabelledProgress | None, label: str) -> Progress | None:
+    """``progress`` of one method: ``(epoch, train, val) -> progress(label, epoch, train, val)``."""
+    if progress is None:
+        return None
+    return lambda e, t, v: progress(label, e, t, v)
 
 
 #: ``TrainSettings.prior`` meaning: the lagged inverse with several recordings, no prior with one.
@@ -263,7 +299,7 @@ class TrainSettings:
     baselines: bool = True
     holdout: int | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         bad = [n for n in self.inputs if n not in INPUTS]
         if bad or not self.inputs:
             raise ValueError(f"inputs must be some of {', '.join(INPUTS)}; got {', '.join(self.inputs) or 'none'}")
@@ -275,9 +311,9 @@ class TrainSettings:
 
     def prior_for(self, n_recordings: int) -> EstimatorKind | None:
         """The prior RAGD learns on with ``n_recordings`` recordings."""
-        if self.prior != AUTO_PRIOR:
-            return self.prior
-        return EstimatorKind.LAGGED_INVERSE if n_recordings > 1 else None
+        if isinstance(self.prior, str):  # AUTO_PRIOR, the one string __post_init__ lets through
+            return EstimatorKind.LAGGED_INVERSE if n_recordings > 1 else None
+        return self.prior
 
 
 @dataclass
@@ -305,17 +341,17 @@ class Training:
         and its cycles.
     """
 
-    cycles: object
+    cycles: CycleSet
     split: Split
-    sets: list
-    parts: list
-    names: list
+    sets: list[CycleSet]
+    parts: list[Split]
+    names: list[str]
     prior: EstimatorKind | None
     holdout: int | None = None
     bundle: Bundle | None = None
 
 
-def _same_engine(sets, names) -> None:
+def _same_engine(sets: Sequence[CycleSet], names: Sequence[str]) -> None:
     first = sets[0].engine.to_metadata()
     for cs, name in zip(sets[1:], names[1:], strict=True):
         if cs.engine.to_metadata() != first:
@@ -323,19 +359,20 @@ def _same_engine(sets, names) -> None:
                              "on one engine: give the same engine to every recording (--engine FILE)")
 
 
-def _recording_provenance(name: str, cs) -> dict:
+def _recording_provenance(name: str, cs: CycleSet) -> dict[str, Any]:
     return {"recording": name, **{f"recording_{k}": v for k, v in cs.metadata.get("provenance", {}).items()},
             "test_point": cs.metadata.get("test_point", {})}
 
 
-def check_distinct(paths) -> None:
+def check_distinct(paths: Sequence[str | Path]) -> None:
     """ValueError when a recording file is among ``paths`` twice."""
     if len({Path(p).resolve() for p in paths}) != len(paths):
         raise ValueError(f"a recording is given twice ({', '.join(map(str, paths))}); give each operating point once")
 
 
-def train_recordings(recordings, settings: TrainSettings | None = None, *, names=None, progress=None,
-                     announce=None) -> Training:
+def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: TrainSettings | None = None, *,
+                     names: Sequence[str] | None = None, progress: LabelledProgress | None = None,
+                     announce: Callable[[Training], None] | None = None) -> Training:
     """Train RAGD (and the baselines) on one or several processed recordings.
 
     The one way to do it (``crankpress train``, the demo and the study call it).
@@ -377,7 +414,13 @@ def train_recordings(recordings, settings: TrainSettings | None = None, *, names
     if s.holdout is not None and not (len(recordings) >= 3 and 0 <= s.holdout < len(recordings)):
         raise ValueError(f"holdout {s.holdout}: needs three or more recordings (at least two to train on) and the "
                          f"index of one of them, got {len(recordings)} recordings")
-    sets = [load_cycles(p) if p is not None else r for p, r in zip(paths, recordings, strict=True)]
+    sets: list[CycleSet] = []
+    for p, r in zip(paths, recordings, strict=True):
+        if p is None:
+            assert not isinstance(r, (str, Path))  # p is None for the CycleSets
+            sets.append(r)
+        else:
+            sets.append(load_cycles(p))
     prior = s.prior_for(len(sets))
     if len(sets) == 1:  # one operating point: the single-recording protocol
         cs = sets[0]
@@ -417,13 +460,15 @@ def train_recordings(recordings, settings: TrainSettings | None = None, *, names
     return out
 
 
-def predictions(bundle: Bundle, cs) -> dict:
+def predictions(bundle: Bundle, cs: CycleSet) -> dict[EstimatorKey, np.ndarray]:
     """Reconstructed merged pressure (n_cycles, samples) of every method for a CycleSet."""
     u = input_arrays(cs, bundle.inputs)
     return {name: est.predict(u) for name, est in bundle.estimators.items()}
 
 
-def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
+def evaluate(bundle: Bundle, cs: CycleSet,
+             index: np.ndarray | Sequence[int] | None = None) -> tuple[dict[EstimatorKey, dict[str, Any]],
+                                                                      dict[EstimatorKey, CycleErrors]]:
     """Summaries (EstimatorKind -> :func:`summarise` dict) and per-cycle errors on cycles ``index``.
 
     The closed-loop prediction runs over the whole CycleSet (the network's state flows
@@ -442,18 +487,19 @@ def evaluate(bundle: Bundle, cs, index=None) -> tuple[dict, dict]:
     return {m: summarise(v) for m, v in per_cycle.items()}, per_cycle
 
 
-def save_bundle(stem, bundle: Bundle, *, sources=(), overwrite: bool = True) -> Path:
+def save_bundle(stem: str | Path, bundle: Bundle, *, sources: Sequence[str | Path | None] = (),
+                overwrite: bool = True) -> Path:
     """Write the bundle's files (plain JSON + npz, no pickle) together and atomically; returns
     the main JSON. None may be one of ``sources``; without ``overwrite`` none may exist."""
     return save_bundle_files(stem, bundle.estimators, bundle.inputs, bundle.curves, bundle.provenance,
                              sources=sources, overwrite=overwrite)
 
 
-def load_bundle(path) -> Bundle:
+def load_bundle(path: str | Path) -> Bundle:
     """Inverse of :func:`save_bundle` (``path``: the main JSON or the stem); reads every
     bundle written so far."""
     estimators, inputs, curves, provenance = load_bundle_files(path)
     if inputs is None:
-        names = estimators[EstimatorKind.RAGD].model.config.input_names
+        names = _ragd_model(estimators).config.input_names
         inputs = tuple(k for k, v in INPUTS.items() if v[1] in names)
     return Bundle(estimators, inputs, curves, provenance)
