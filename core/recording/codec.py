@@ -18,7 +18,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -53,14 +53,14 @@ class CodecError(ValueError):
     """A message cannot be decoded into a block (wrong dtype, unknown schema ...)."""
 
 
-def topic_for(block) -> str:
+def topic_for(block: B.Block) -> str:
     """The MCAP topic a block is recorded on."""
     name = type(block).__name__
-    if name == "CounterBlock":
+    if isinstance(block, B.CounterBlock):
         return f"/raw/encoder/{block.channel}"
-    if name == "ToothBlock":
+    if isinstance(block, B.ToothBlock):
         return f"/raw/teeth/{block.channel}"
-    if name == "CanFrameBlock":
+    if isinstance(block, B.CanFrameBlock):
         return f"/raw/can/{block.channel}"
     try:
         return _FIXED_TOPICS[name]
@@ -68,7 +68,7 @@ def topic_for(block) -> str:
         raise CodecError(f"no topic for block type {name}") from None
 
 
-def message_name(block) -> str:
+def message_name(block: B.Block) -> str:
     """Name of the protobuf message of a block."""
     name = type(block).__name__
     if name not in MESSAGES:
@@ -76,7 +76,7 @@ def message_name(block) -> str:
     return name
 
 
-def _fill(msg, name: str, obj) -> None:
+def _fill(msg: Any, name: str, obj: Any) -> None:
     for _, field_name, kind in MESSAGES[name]:
         value = getattr(obj, field_name)
         if kind.startswith("array:"):
@@ -108,12 +108,12 @@ def _fill(msg, name: str, obj) -> None:
             setattr(msg, field_name, value)
 
 
-def _dtypes(kind: str) -> tuple:
+def _dtypes(kind: str) -> tuple[np.dtype, ...]:
     """The dtypes an ``array:`` field kind allows (the first is the default of an empty array)."""
     return tuple(np.dtype(d) for d in kind[6:].split(","))
 
 
-def encode(block) -> bytes:
+def encode(block: B.Block) -> bytes:
     """Serialize a block to protobuf bytes (deterministic)."""
     name = message_name(block)
     msg = CLASSES[name]()
@@ -127,7 +127,7 @@ class _Plan(NamedTuple):
 
     name: str
     cls: type
-    steps: tuple
+    steps: tuple[tuple[str, str, Any], ...]
 
 
 _INTEGERS = {_FD.TYPE_INT32, _FD.TYPE_INT64, _FD.TYPE_UINT32, _FD.TYPE_UINT64, _FD.TYPE_SINT32,
@@ -145,14 +145,14 @@ _COMPATIBLE = {
 _TYPE_NAMES = {getattr(_FD, n): n[5:].lower() for n in dir(_FD) if n.startswith("TYPE_")}
 
 
-def _declared(fd) -> str:
+def _declared(fd: _FD) -> str:
     """A file's field as its .proto would declare it, e.g. ``repeated uint32`` or ``Array``."""
     what = fd.message_type.name if fd.message_type is not None else (
         fd.enum_type.name if fd.enum_type is not None else _TYPE_NAMES.get(fd.type, str(fd.type)))
     return f"repeated {what}" if fd.is_repeated else what
 
 
-def _field_of(descriptor, field_name: str, kind: str, *, required: bool):
+def _field_of(descriptor: Any, field_name: str, kind: str, *, required: bool) -> _FD | None:
     """The file's field ``field_name`` of message ``descriptor``, checked against ``kind``
     (None when absent and not required)."""
     fd = descriptor.fields_by_name.get(field_name)
@@ -171,14 +171,14 @@ def _field_of(descriptor, field_name: str, kind: str, *, required: bool):
     return fd
 
 
-def _build_plan(name: str, descriptor) -> _Plan:
+def _build_plan(name: str, descriptor: Any) -> _Plan:
     """The plan for block ``name`` from messages of ``descriptor`` (the file's, or this
     release's), matching fields by name; raises :class:`CodecError` naming schema and field."""
     cls = BLOCK_CLASSES[name]
     optional = {f.name for f in dataclasses.fields(cls)
                 if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
     keep = {f.name for f in dataclasses.fields(cls)}
-    steps = []
+    steps: list[tuple[str, str, Any]] = []
     for _, field_name, kind in MESSAGES[name]:
         if field_name not in keep:
             continue
@@ -186,10 +186,12 @@ def _build_plan(name: str, descriptor) -> _Plan:
         if fd is None:  # an older file: the block's default
             continue
         if kind.startswith("array:"):
+            assert fd.message_type is not None  # an Array message: checked by _field_of
             for sub_name, sub_kind in (("dtype", "string"), ("shape", "repeated_uint32"), ("data", "bytes")):
                 _field_of(fd.message_type, sub_name, sub_kind, required=True)
             steps.append((field_name, "array", {d.str: d for d in _dtypes(kind)}))
         elif kind == "repeated:KeyValue":
+            assert fd.message_type is not None  # a KeyValue message: checked by _field_of
             for sub_name in ("key", "value"):
                 _field_of(fd.message_type, sub_name, "string", required=True)
             steps.append((field_name, "keyvalue", None))
@@ -206,8 +208,8 @@ def _build_plan(name: str, descriptor) -> _Plan:
 _PLANS = {name: _build_plan(name, CLASSES[name].DESCRIPTOR) for name in MESSAGES if name in BLOCK_CLASSES}
 
 
-def _unfill(msg, plan: _Plan):
-    kwargs = {}
+def _unfill(msg: Any, plan: _Plan) -> Any:
+    kwargs: dict[str, Any] = {}
     for field_name, how, detail in plan.steps:
         value = getattr(msg, field_name)
         if how == "plain":
@@ -234,7 +236,7 @@ def _unfill(msg, plan: _Plan):
     return plan.cls(**kwargs)
 
 
-def decode(name: str, data: bytes):
+def decode(name: str, data: bytes) -> object:
     """Block from protobuf bytes of message ``name`` (e.g. ``"CounterBlock"``) written with
     this release's schema."""
     plan = _PLANS.get(name)
@@ -245,8 +247,8 @@ def decode(name: str, data: bytes):
     return _unfill(msg, plan)
 
 
-def _decoder(cls, plan: _Plan) -> Callable[[bytes], object]:
-    def decode_message(data: bytes):
+def _decoder(cls: Any, plan: _Plan) -> Callable[[bytes], object]:
+    def decode_message(data: bytes) -> object:
         msg = cls()
         msg.ParseFromString(data)
         return _unfill(msg, plan)
@@ -258,7 +260,7 @@ _OWN_SCHEMA = file_descriptor_set_bytes()
 
 
 @functools.lru_cache(maxsize=64)
-def _pool(schema_data: bytes):
+def _pool(schema_data: bytes) -> descriptor_pool.DescriptorPool:
     """A descriptor pool holding a schema's FileDescriptorSet (built once per schema)."""
     pool = descriptor_pool.DescriptorPool()
     try:

@@ -14,16 +14,30 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, BinaryIO, Literal
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
+from mcap.summary import Summary
 from zstandard import ZstdError
 
 from .. import FORMAT_VERSION
@@ -61,16 +75,16 @@ class Recording:
     ``format_version`` is the version the file was written with.
     """
 
-    def __init__(self, path: Path, metadata: dict, root: dict, complete: bool):
+    def __init__(self, path: Path, metadata: dict[str, Any], root: dict[str, str], complete: bool) -> None:
         self.path = path
         self.metadata = metadata
         self.root = root
         self.format_version = int(root.get("format_version", "0"))
         self.complete = complete
-        self._summary = None  # read on first use; False: none usable
+        self._summary: Summary | Literal[False] | None = None  # read on first use; False: none usable
 
     # -- records --------------------------------------------------------------
-    def _records(self) -> Iterator:
+    def _records(self) -> Iterator[McapRecord]:
         """Every record in file order, stopping cleanly at a cut-off tail."""
         with open(self.path, "rb") as f:
             reader = StreamReader(f, validate_crcs=True)
@@ -80,7 +94,8 @@ class Recording:
                 if self.complete:
                     raise RecordingError(f"{self.path}: damaged at byte {f.tell()}: {exc}") from exc
 
-    def iter_messages(self, topics=None, *, indexed: bool = True) -> Iterator[tuple[str, int, object]]:
+    def iter_messages(self, topics: Iterable[str] | None = None, *,
+                      indexed: bool = True) -> Iterator[tuple[str, int, object]]:
         """Yield ``(topic, log_time_ns, block)`` for every message (of ``topics``), in file order.
 
         With ``topics`` given and a complete file, only the chunks that the summary's chunk
@@ -89,12 +104,12 @@ class Recording:
         """
         wanted = set(topics) if topics is not None else None
         summary = self._index() if wanted is not None and indexed else None
-        if summary is None:
+        if summary is None or wanted is None:  # summary is None without topics
             yield from self._streamed(wanted)
         else:
             yield from self._indexed(summary, wanted)
 
-    def _streamed(self, wanted) -> Iterator[tuple[str, int, object]]:
+    def _streamed(self, wanted: set[str] | None) -> Iterator[tuple[str, int, object]]:
         channels = _Channels(self.path)
         for record in self._records():
             if isinstance(record, Schema):
@@ -106,7 +121,7 @@ class Recording:
                 if decoded is not None:
                     yield decoded
 
-    def _index(self):
+    def _index(self) -> Summary | None:
         """The summary, when the file is complete and has a chunk index (else None)."""
         if not self.complete:
             return None
@@ -119,7 +134,7 @@ class Recording:
             self._summary = summary if summary is not None and summary.chunk_indexes else False
         return self._summary or None
 
-    def _indexed(self, summary, wanted) -> Iterator[tuple[str, int, object]]:
+    def _indexed(self, summary: Summary, wanted: set[str]) -> Iterator[tuple[str, int, object]]:
         channels = _Channels(self.path)
         channels.schemas.update(summary.schemas)
         for channel in summary.channels.values():
@@ -144,7 +159,7 @@ class Recording:
                         if decoded is not None:
                             yield decoded
 
-    def blocks(self, topic: str) -> list:
+    def blocks(self, topic: str) -> list[object]:
         """All blocks of one topic, in order."""
         return [block for _, _, block in self.iter_messages([topic])]
 
@@ -163,9 +178,11 @@ class Recording:
 
     def topics(self) -> list[TopicInfo]:
         """Topics with their message type and count (from the summary when complete)."""
+        summary = None
         if self.complete:
             with open(self.path, "rb") as f:
                 summary = make_reader(f).get_summary()
+        if summary is not None:
             counts = summary.statistics.channel_message_counts if summary.statistics else {}
             return sorted(
                 (
@@ -178,18 +195,20 @@ class Recording:
                 ),
                 key=lambda t: t.topic,
             )
-        counts: dict[str, list] = {}
+        seen: dict[str, list] = {}  # a cut-off file (or one without a summary): count the messages
         for topic, _, block in self.iter_messages():
-            entry = counts.setdefault(topic, [type(block).__name__, 0])
+            entry = seen.setdefault(topic, [type(block).__name__, 0])
             entry[1] += 1
-        return sorted((TopicInfo(t, m, c) for t, (m, c) in counts.items()), key=lambda t: t.topic)
+        return sorted((TopicInfo(t, m, c) for t, (m, c) in seen.items()), key=lambda t: t.topic)
 
     def time_range_ns(self) -> tuple[int, int]:
         """First and last message log time, ns."""
         if self.complete:
             with open(self.path, "rb") as f:
-                stats = make_reader(f).get_summary().statistics
-            return stats.message_start_time, stats.message_end_time
+                summary = make_reader(f).get_summary()
+            stats = summary.statistics if summary is not None else None
+            if stats is not None:
+                return stats.message_start_time, stats.message_end_time
         times = [t for _, t, _ in self.iter_messages()]
         return (min(times), max(times)) if times else (0, 0)
 
@@ -197,7 +216,7 @@ class Recording:
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
 
 
-def _chunk_records(f, index, ids: set) -> list:
+def _chunk_records(f: BinaryIO, index: ChunkIndex, ids: set[int]) -> list[McapRecord]:
     """The records of one chunk (its CRC checked) that a read of channels ``ids`` needs: through
     the chunk's message indexes only their messages, in file order; without indexes, all."""
     f.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and the length
@@ -207,7 +226,7 @@ def _chunk_records(f, index, ids: set) -> list:
         return breakup_chunk(chunk, validate_crc=True)
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = stream.read(size)
-    offsets = []
+    offsets: list[int] = []
     for cid in wanted:
         f.seek(index.message_index_offsets[cid])
         head = f.read(9)
@@ -218,7 +237,7 @@ def _chunk_records(f, index, ids: set) -> list:
             raise McapError(f"the message index at byte {index.message_index_offsets[cid]} is of channel "
                             f"{entries.channel_id}, the chunk index says {cid}")
         offsets += [offset for _, offset in entries.records]
-    records = []
+    records: list[McapRecord] = []
     for offset in sorted(offsets):
         opcode, length, channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, offset)
         end = offset + 9 + length
@@ -233,22 +252,22 @@ class _Channels:
     """The channels of one read and, built on first use, the decoder of each (from the
     schema the file embeds for it)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path) -> None:
         self.path = path
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, tuple[str, Schema]] = {}
-        self.decoders: dict[int, object] = {}
+        self.decoders: dict[int, Callable[[bytes], object]] = {}
 
     def add(self, channel: Channel) -> None:
         schema = self.schemas.get(channel.schema_id)
         name = schema.name if schema is not None else ""
-        if not name.startswith(PACKAGE + "."):
+        if schema is None or not name.startswith(PACKAGE + "."):
             raise RecordingError(
                 f"{self.path}: topic {channel.topic} has schema {name!r}, which is not a crankpress message"
             )
         self.channels[channel.id] = (channel.topic, schema)
 
-    def decode(self, record: Message, wanted) -> tuple[str, int, object] | None:
+    def decode(self, record: Message, wanted: set[str] | None) -> tuple[str, int, object] | None:
         """``(topic, log time, block)`` of a message, None when its topic is not wanted."""
         known = self.channels.get(record.channel_id)
         if known is None:
@@ -275,7 +294,7 @@ class _Channels:
         return topic, record.log_time, block
 
 
-def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
+def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
     """Read metadata records from the start; tell whether a footer ends the file."""
     with open(path, "rb") as f:
         head = f.read(len(MCAP_MAGIC))
@@ -288,11 +307,13 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
         f.seek(max(size - len(MCAP_MAGIC), 0))
         complete = size > 2 * len(MCAP_MAGIC) and f.read() == MCAP_MAGIC
         f.seek(0)
-        metadata, root, profile = {}, None, ""
+        metadata: dict[str, Any] = {}
+        root: dict[str, str] | None = None
+        profile = ""
         reader = StreamReader(f)
         try:
             for record in reader.records:
-                if type(record).__name__ == "Header":
+                if isinstance(record, Header):
                     profile = record.profile
                 elif isinstance(record, Metadata):
                     if record.name == ROOT_METADATA:
@@ -326,7 +347,7 @@ def _scan_head(path: Path) -> tuple[dict, dict, bool, str]:
     return metadata, root, complete, profile
 
 
-def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
+def open_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recording:
     """Open a crankpress recording.
 
     Parameters
@@ -359,7 +380,7 @@ def open_recording(path, *, allow_incomplete: bool = False) -> Recording:
     return Recording(path, metadata, root, complete)
 
 
-def _final_sections(path: Path, known: dict) -> dict:
+def _final_sections(path: Path, known: dict[str, Any]) -> dict[str, Any]:
     """Sections written at the end of a recording (``Recorder.add_final_metadata``), found
     through the summary's metadata index; those of the head (``known``) are not read again."""
     found = {}
@@ -373,6 +394,8 @@ def _final_sections(path: Path, known: dict) -> dict:
                     continue
                 f.seek(index.offset)
                 record = next(iter(StreamReader(f, skip_magic=True).records))
+                if not isinstance(record, Metadata):
+                    raise ValueError(f"the metadata index points at a {type(record).__name__} record")
                 found[section] = json.loads(record.metadata["json"])
     except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
         raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc})") from exc

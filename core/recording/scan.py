@@ -23,10 +23,11 @@ from __future__ import annotations
 import mmap
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from typing import Any
 
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -39,6 +40,7 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
+    McapRecord,
     Message,
     MessageIndex,
     Metadata,
@@ -54,6 +56,8 @@ except ImportError:  # pragma: no cover
     _lz4 = None
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: A file's bytes: read into memory or mapped.
+Buffer = bytes | mmap.mmap
 _HEAD = struct.Struct("<BQ")  # opcode, length
 _CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
 #: Chunks larger than this (uncompressed) are taken for damage rather than allocated.
@@ -61,7 +65,7 @@ MAX_CHUNK_BYTES = 1 << 31
 _COMPRESSIONS = {"", "zstd", "lz4"}
 
 # top-level records parsed with mcap's own readers; the parse must use the whole length
-_READERS = {
+_READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {  # an int looks up its Opcode (IntEnum)
     Opcode.HEADER: Header.read,
     Opcode.SCHEMA: Schema.read,
     Opcode.CHANNEL: Channel.read,
@@ -163,7 +167,7 @@ class ScanResult:
                 f"{self.kept_messages()} messages")
 
 
-def _parse(data: bytes, opcode: int, length: int):
+def _parse(data: bytes, opcode: int, length: int) -> McapRecord:
     """Parse one top-level record body with mcap's reader; it must use exactly ``length``."""
     stream = ReadDataStream(BytesIO(data))
     try:
@@ -186,7 +190,7 @@ def _parse(data: bytes, opcode: int, length: int):
     return record
 
 
-def _chunk_header(buf: bytes, pos: int, size: int):
+def _chunk_header(buf: Buffer, pos: int, size: int) -> dict[str, Any]:
     """The fields of a Chunk record at ``pos`` if its header is consistent, else raise _Bad."""
     if pos + 9 > size:
         raise _Bad("chunk record header cut off")
@@ -217,7 +221,7 @@ def _chunk_header(buf: bytes, pos: int, size: int):
                 data_start=p, data_end=p + dlen, record_end=body + length)
 
 
-def _decompress(buf, h) -> bytes:
+def _decompress(buf: Buffer, h: dict[str, Any]) -> bytes:
     """The chunk's records, decompressed and CRC-checked, else raise _Bad with the cause."""
     data = buf[h["data_start"]:h["data_end"]]
     comp = h["compression"]
@@ -250,12 +254,13 @@ def _decompress(buf, h) -> bytes:
     return out
 
 
-def _chunk_records(data: bytes, index: dict | None = None) -> list:
+def _chunk_records(data: bytes, index: dict[int, list[tuple[int, int]]] | None = None) -> list[McapRecord]:
     """Schema, Channel and Message records of a decompressed chunk; raise _Bad on any flaw.
 
     ``index``, if given, gets channel id -> [(log_time, offset)] of the messages, as the
     chunk's MessageIndex records should list them."""
-    records, pos, n = [], 0, len(data)
+    records: list[McapRecord] = []
+    pos, n = 0, len(data)
     while pos < n:
         if pos + 9 > n:
             raise _Bad("record header cut off inside the chunk")
@@ -265,19 +270,19 @@ def _chunk_records(data: bytes, index: dict | None = None) -> list:
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
             record = _parse(data[pos + 9:pos + 9 + length], opcode, length)
             records.append(record)
-            if index is not None and opcode == Opcode.MESSAGE:
+            if index is not None and isinstance(record, Message):  # the MESSAGE opcode's record
                 index.setdefault(record.channel_id, []).append((record.log_time, pos))
         pos += 9 + length
     return records
 
 
-def _check_chunk(buf, pos: int, size: int):
+def _check_chunk(buf: Buffer, pos: int, size: int) -> tuple[dict[str, Any], list[McapRecord]]:
     """(header, records) of a fully valid chunk at ``pos``, else raise _Bad."""
     h = _chunk_header(buf, pos, size)
     return h, _chunk_records(_decompress(buf, h))
 
 
-def _resync(buf, pos: int, size: int) -> int:
+def _resync(buf: Buffer, pos: int, size: int) -> int:
     """Offset of the next plausible, valid chunk record after ``pos`` (or ``size``)."""
     chunk = bytes([Opcode.CHUNK])
     p = pos
@@ -293,11 +298,11 @@ def _resync(buf, pos: int, size: int) -> int:
             continue
 
 
-def opcode_at(buf, pos: int, size: int) -> int | None:
+def opcode_at(buf: Buffer, pos: int, size: int) -> int | None:
     return buf[pos] if pos < size else None
 
 
-def _open(path: Path):
+def _open(path: Path) -> mmap.mmap:
     from .reader import RecordingError
 
     if not path.exists():
@@ -315,7 +320,7 @@ def _open(path: Path):
         raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
 
 
-def _check_summary(buf: bytes, res: ScanResult) -> None:
+def _check_summary(buf: Buffer, res: ScanResult) -> None:
     """Validate the footer's summary CRC; a mismatch is damage of the summary section."""
     f = res.footer
     if f is None or f.summary_start == 0:
@@ -330,7 +335,7 @@ def _check_summary(buf: bytes, res: ScanResult) -> None:
                                  f"summary CRC mismatch (stored {f.summary_crc:#010x}, computed {crc:#010x})"))
 
 
-def scan(path) -> ScanResult:
+def scan(path: str | Path) -> ScanResult:
     """Walk ``path`` record by record; see the module docstring. Raises RecordingError only
     for a file that is not MCAP at all (or missing)."""
     path = Path(path)
@@ -343,7 +348,7 @@ def scan(path) -> ScanResult:
     return res
 
 
-def _walk(buf, res: ScanResult) -> None:
+def _walk(buf: Buffer, res: ScanResult) -> None:
     size = res.size
     pos = len(MCAP_MAGIC)
     last_index = None  # message offsets of the kept chunk just before, for its MessageIndexes
@@ -446,7 +451,7 @@ def _walk(buf, res: ScanResult) -> None:
     _indexed_metadata(buf, res)
 
 
-def _indexed_metadata(buf, res: ScanResult) -> None:
+def _indexed_metadata(buf: Buffer, res: ScanResult) -> None:
     """Metadata records lost to damage in the walk but listed by an intact summary."""
     found = {off for off, _ in res.metadata}
     for mi in res.metadata_indexes:
@@ -462,7 +467,7 @@ def _indexed_metadata(buf, res: ScanResult) -> None:
             record = _parse(buf[off + 9:off + mi.length], opcode, length)
         except _Bad:
             continue
-        if record.name == mi.name:
+        if isinstance(record, Metadata) and record.name == mi.name:  # a METADATA opcode's record
             res.metadata.append((off, record))
     res.metadata.sort(key=lambda m: m[0])
 
@@ -484,7 +489,7 @@ def _check_indexed_chunks(res: ScanResult) -> None:
     res.chunks.sort(key=lambda c: c.offset)
 
 
-def iter_chunk_records(res: ScanResult, chunk: ChunkReport) -> Iterator:
+def iter_chunk_records(res: ScanResult, chunk: ChunkReport) -> Iterator[McapRecord]:
     """The Schema, Channel and Message records of a kept chunk, read again from the file."""
     with open(res.path, "rb") as f:
         f.seek(chunk.offset)

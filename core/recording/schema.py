@@ -238,7 +238,7 @@ def check_table(messages: dict, enums: dict = ENUMS, retired: dict = RETIRED) ->
         raise SchemaError("the recording schema table is inconsistent:\n  " + "\n  ".join(problems))
 
 
-def _by_number(fields) -> list:
+def _by_number(fields: list[tuple[int, str, str]]) -> list[tuple[int, str, str]]:
     return sorted(fields, key=lambda entry: entry[0])
 
 
