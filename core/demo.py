@@ -32,6 +32,17 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy as np
+
+    from .acquire.sim.testbed import SimTestBed
+    from .model.workflow import Bundle, Split
+    from .process.calibration import EncoderCalibration
+    from .process.dataset import CycleSet
 
 EFFORT = {  # epochs, cycles of the training point, cycles of the other points
     "quick": (200, 200, 100),
@@ -60,7 +71,7 @@ PAPER = {
 }
 
 
-def _point(text: str) -> tuple:
+def _point(text: str) -> tuple[float, float]:
     try:
         rpm, nm = (float(v) for v in text.split("/"))
     except ValueError:
@@ -68,7 +79,7 @@ def _point(text: str) -> tuple:
     return rpm, nm
 
 
-def add_demo(sub) -> None:
+def add_demo(sub: argparse._SubParsersAction) -> None:
     from .model.ragd import RagdConfig
 
     p = sub.add_parser(
@@ -119,7 +130,7 @@ def add_demo(sub) -> None:
     p.set_defaults(func=run_demo)
 
 
-def _record_once(source, path: Path, quiet: bool) -> None:
+def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
     from .acquire.capture import record
 
     if path.exists():
@@ -129,7 +140,7 @@ def _record_once(source, path: Path, quiet: bool) -> None:
     print(f"  recorded {path}: {s.duration_s:.1f} s of data at {s.realtime_factor:.0f}x real time")
 
 
-def _process_once(raw: Path, cal, quiet: bool) -> Path:
+def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
     from .process.offline import process_recording
 
     out = raw.with_name(raw.stem + "_processed.mcap")
@@ -146,7 +157,7 @@ def _raw_name(out: Path, rpm: float, nm: float, cycles: int, seed: int) -> Path:
     return out / f"sim_{rpm:g}rpm_{nm:g}Nm_{cycles}c_seed{seed}.mcap"
 
 
-def run_demo(args) -> int:
+def run_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .acquire.sim.testbed import SimTestBed
@@ -202,9 +213,9 @@ def run_demo(args) -> int:
         print(f"  {cal_path}: mark errors {err.std():.4f} deg RMS from {cal.revolutions_used} revolutions")
 
     print(f"== 3/{n_steps} process")
-    loaded = {}
+    loaded: dict[Path, tuple[Path, CycleSet]] = {}
 
-    def process_and_load(raw):
+    def process_and_load(raw: Path) -> tuple[Path, CycleSet]:
         if raw not in loaded:
             p = _process_once(raw, cal, args.quiet)
             loaded[raw] = (p, load_cycles(p))
@@ -227,7 +238,7 @@ def run_demo(args) -> int:
     else:
         t = train_recordings([train_cs], settings, names=[processed[0].name],
                              progress=_progress_bar(epochs, args.quiet))
-        bundle, split = t.bundle, t.split
+        bundle, split = t.trained, t.split
         save_bundle(model_path, bundle)
         print(f"  best epoch {bundle.best_epoch} of {epochs}; wrote {model_path}")
     print(f"  (trained on cycles 0-{TRAIN_CYCLES - 1} in blocks of {BLOCK_CYCLES}, epoch chosen on cycles "
@@ -272,12 +283,14 @@ def run_demo(args) -> int:
     return 0
 
 
-def _ragd_line(summary: dict) -> str:
+def _ragd_line(summary: dict[str, Any]) -> str:
     return (f"{summary['pmax_err_pct']['mean_abs']:.2f} % / {summary['theta_err_deg']['mean_abs']:.2f} deg / "
             f"r {summary['pmax_corr']:.3f}")
 
 
-def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_at) -> dict:
+def _multi_stage(args: argparse.Namespace, out: Path, grid: Sequence[tuple[float, float]],
+                 grid_data: list[tuple[Path, CycleSet]], epochs: int, single: Bundle,
+                 single_at: tuple[float, float]) -> dict[str, Any]:
     """Train (or reuse) the study's multi-condition model and score it; returns its results.
 
     ``grid_data``: (processed path, CycleSet) of every grid point, then of the unseen point;
@@ -299,7 +312,8 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
     paths, sets = [p for p, _ in grid_data[:len(grid)]], [c for _, c in grid_data[:len(grid)]]
     test_path, test_cs = grid_data[len(grid)]
     model_path = out / f"model_multi_{args.effort}.json"
-    want_prior = NO_PRIOR if settings.prior is None else settings.prior.value  # as train_bundle records it
+    prior = settings.prior_for(len(sets))
+    want_prior = NO_PRIOR if prior is None else prior.value  # as train_bundle records it
     bundle = load_bundle(model_path) if model_path.exists() else None
     if bundle is not None and bundle.provenance.get("prior", NO_PRIOR) != want_prior:
         print(f"  {model_path} was trained on prior {bundle.provenance.get('prior', NO_PRIOR)!r}, not "
@@ -310,7 +324,7 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
         parts = [Split.sequential(len(c), settings.train_cycles, settings.val_cycles, settings.gap) for c in sets]
     else:
         t = train_recordings(sets, settings, names=[p.name for p in paths], progress=_progress_bar(epochs, args.quiet))
-        bundle, parts = t.bundle, t.parts
+        bundle, parts = t.trained, t.parts
         save_bundle(model_path, bundle)
         print(f"  best epoch {bundle.best_epoch} of {epochs}; wrote {model_path}")
     n_train, n_val = (sum(len(getattr(p, k)) for p in parts) for k in ("train", "val"))
@@ -321,10 +335,11 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
 
     trained = " ".join(f"{r:g}/{n:g}" for r, n in grid)
     rpm, nm = MULTI_TEST_POINT
-    scored = [((rpm, nm), test_cs, np.arange(len(test_cs)), "all cycles (recording not trained on)")]
+    scored: list[tuple[tuple[float, ...], CycleSet, np.ndarray, str]] = [
+        ((rpm, nm), test_cs, np.arange(len(test_cs)), "all cycles (recording not trained on)")]
     scored += [(tuple(p), c, part.test, "unseen cycles of a trained point")
                for p, c, part in zip(grid, sets, parts)]
-    points = []
+    points: list[dict[str, Any]] = []
     for (r, n), cs, index, scope in scored:
         summaries, _ = evaluate(bundle, cs, index)
         points.append({"rpm": float(r), "nm": float(n), "n_cycles": int(len(index)), "scope": scope,
@@ -359,7 +374,7 @@ def _multi_stage(args, out: Path, grid, grid_data, epochs: int, single, single_a
                                    "scope": "all cycles (recording not trained on)", "summaries": single_summ}}
 
 
-def _view(args, out: Path, processed: Path, bundle, cs, split) -> None:
+def _view(args: argparse.Namespace, out: Path, processed: Path, bundle: Bundle, cs: CycleSet, split: Split) -> None:
     """Write the .rrd (processed data, training curves, reconstruction) and spawn where possible."""
     import numpy as np
 

@@ -32,16 +32,29 @@ import math
 import os
 import platform
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from .model.estimator import EstimatorKind
 from .model.evaluate import cycle_errors, summarise
 from .model.workflow import METHODS, NO_PRIOR, TrainSettings, cycle_theta0_deg, evaluate, parse_prior, train_recordings
+
+if TYPE_CHECKING:
+    from .acquire.sim.config import SimConfig
+    from .engine import EngineDescription
+    from .model.workflow import Bundle, Split
+    from .process.calibration import EncoderCalibration
+    from .process.dataset import CycleSet
+
+#: A study's results as run_study returns them and results JSON holds them (plain data).
+Study = dict[str, Any]
+#: (rpm, Nm, seed) of a recording of the study.
+Point = tuple[float, float, int]
 
 __all__ = ["StudySettings", "Job", "plan", "prepare_recordings", "run_job", "run_study", "write_report",
            "job_settings", "Lost", "Criterion"]
@@ -71,7 +84,7 @@ class StudySettings:
     val_cycles: int = 40
     test_from: int = 150              # first test cycle at the training point
     seeds: tuple = (0, 1, 2, 3, 4, 5)  # seed-to-seed spread of the key rows (simulator and weights)
-    train_point: tuple = (1000.0, 10.0)
+    train_point: tuple[float, float] = (1000.0, 10.0)
     test_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (1500.0, 10.0))
     grid_points: tuple = ((1000.0, 10.0), (1000.0, 20.0), (2000.0, 10.0), (2000.0, 20.0))
     grid_test_points: tuple = ((1500.0, 15.0), (1500.0, 10.0))
@@ -85,9 +98,9 @@ class StudySettings:
     quick: bool = False
 
     @classmethod
-    def quick_settings(cls, **kw) -> StudySettings:
+    def quick_settings(cls, **kw: Any) -> StudySettings:
         """Tiny settings for a smoke test (seconds, numbers meaningless)."""
-        base = dict(cycles=40, epochs=3, train_cycles=10, block_cycles=5, val_cycles=5, test_from=15,
+        base: dict[str, Any] = dict(cycles=40, epochs=3, train_cycles=10, block_cycles=5, val_cycles=5, test_from=15,
                     grid_train_per_point=5, grid_val_per_point=3, grid_seeds=(0, 1), hidden=4, quick=True)
         base.update(kw)
         return cls(**base)
@@ -112,7 +125,7 @@ SIM_ENGINES = {
 }
 
 
-def sim_config(engine: str):
+def sim_config(engine: str) -> SimConfig:
     """The SimConfig of a study engine (:data:`SIM_ENGINES`)."""
     from .acquire.sim.config import SimConfig
 
@@ -130,32 +143,33 @@ def engine_label(engine: str) -> str:
 
 
 # ---------------------------------------------------------------- recordings
-def _tp_stem(rpm, nm, seed, cycles) -> str:
+def _tp_stem(rpm: float, nm: float, seed: int, cycles: int) -> str:
     return f"tp_{rpm:g}rpm_{nm:g}Nm_seed{seed}_{cycles}c"
 
 
-def _write_new(path: Path, writer) -> None:
+def _write_new(path: Path, writer: Callable[..., object]) -> None:
     """Write ``path`` with ``writer(path)``; every crankpress writer is atomic
     (:mod:`crankpress.recording.output`), so a crash never leaves a half file to reuse."""
     writer(path)
 
 
-def recording_points(s: StudySettings, engine: str = "default") -> list:
+def recording_points(s: StudySettings, engine: str = "default") -> list[Point]:
     """(rpm, Nm, seed) of every recording the study needs of an engine (the other engines
     have only the multi-condition model's grid and test points)."""
+    pts: list[tuple[Any, ...]]
     if engine == "default":
         pts = [(*s.train_point, seed) for seed in s.seeds]
         pts += [(*p, 0) for p in (*s.test_points, *s.grid_points, *s.grid_test_points)]
     else:
         pts = [(*p, GRID_DATA_SEED) for p in (*s.grid_points, *s.grid_test_points)]
-    out = []
+    out: list[Point] = []
     for p in pts:
         if p not in out:
             out.append(p)
     return out
 
 
-def pipeline_fingerprint(calibration_file, engine_file=None) -> str:
+def pipeline_fingerprint(calibration_file: str | Path, engine_file: str | Path | None = None) -> str:
     """Short hash of the processing code (``crankpress.process`` sources), the calibration
     and the engine description used (if any).
 
@@ -187,7 +201,7 @@ def index_guess_deg(engine: str) -> float:
     return 5.0 * round(sim_config(engine).encoder.index_angle_deg / 5.0)
 
 
-def engine_description(work: Path, engine: str, calibration):
+def engine_description(work: Path, engine: str, calibration: EncoderCalibration) -> EngineDescription | None:
     """The engine description a user would write for a study engine, the TDC offset measured.
 
     An engine whose index lies at its TDC needs none (None: the recordings' own metadata
@@ -226,7 +240,8 @@ def engine_work_dir(s: StudySettings, engine: str) -> Path:
     return Path(s.work_dir) if engine == "default" else Path(s.work_dir) / f"engine_{engine}"
 
 
-def prepare_recordings(s: StudySettings, progress=None, engine: str = "default") -> dict:
+def prepare_recordings(s: StudySettings, progress: Callable[[str], object] | None = None,
+                       engine: str = "default") -> dict[Point, str]:
     """Record, calibrate and process what is missing; returns {(rpm, Nm, seed): processed path}.
 
     Existing files in the work folder are reused as they are, never overwritten. Every
@@ -248,7 +263,7 @@ def prepare_recordings(s: StudySettings, progress=None, engine: str = "default")
     cal = EncoderCalibration.load(enc)
     desc = engine_description(work, engine, cal)
     fp = pipeline_fingerprint(enc, None if desc is None else work / "engine.toml")
-    out = {}
+    out: dict[Point, str] = {}
     for rpm, nm, seed in recording_points(s, engine):
         stem = _tp_stem(rpm, nm, seed, s.cycles)
         raw, proc = work / f"{stem}.mcap", work / f"{stem}_processed_{fp}.mcap"
@@ -289,11 +304,11 @@ class Job:
 
     key: str
     seed: int
-    tests: tuple  # ((rpm, Nm), ...) - seed-0 recordings except the training point itself
+    tests: tuple[tuple[float, ...], ...]  # ((rpm, Nm), ...) - seed-0 recordings except the training point itself
     engine: str = "default"  # SIM_ENGINES key; only the multi-condition model runs on the others
 
 
-def plan(s: StudySettings) -> list:
+def plan(s: StudySettings) -> list[Job]:
     """Training runs of the study, longest first (they are spread over workers)."""
     jobs = [Job("multi", seed, tuple(s.grid_test_points) + tuple(s.grid_points), engine)
             for engine in s.engines for seed in s.grid_seeds]
@@ -318,8 +333,9 @@ def job_settings(s: StudySettings, key: str, seed: int) -> TrainSettings:
     validates on the next ``grid_val_per_point`` of each (together) and tests on the rest,
     learning on ``grid_prior``. The demo trains its multi-condition model by these settings too.
     """
-    common = dict(hidden=s.hidden, input_delay=s.input_delay, output_delay=s.output_delay, epochs=s.epochs,
-                  block_cycles=s.block_cycles, mu=s.mu, alpha_rate=s.alpha_rate, seed=seed)
+    common: dict[str, Any] = dict(hidden=s.hidden, input_delay=s.input_delay, output_delay=s.output_delay,
+                                  epochs=s.epochs, block_cycles=s.block_cycles, mu=s.mu, alpha_rate=s.alpha_rate,
+                                  seed=seed)
     if key == "multi":
         return TrainSettings(inputs=MULTI[2], train_cycles=s.grid_train_per_point, val_cycles=s.grid_val_per_point,
                              gap=0, schedule=s.schedule, prior=parse_prior(s.grid_prior),
@@ -334,7 +350,7 @@ def job_settings(s: StudySettings, key: str, seed: int) -> TrainSettings:
                          **{**common, "hidden": hidden or s.hidden})
 
 
-def _physical_on_alpha(cs_train, split, cs_test, index):
+def _physical_on_alpha(cs_train: CycleSet, split: Split, cs_test: CycleSet, index: np.ndarray) -> dict[str, Any]:
     """The physical inverse fitted on the processed acceleration (for rows without it)."""
     from .model.baselines import PhysicalInverse
 
@@ -350,7 +366,7 @@ def _physical_on_alpha(cs_train, split, cs_test, index):
                                   p_cyl_meas_bar=cs_test.pressure_bar[index]))
 
 
-def _stability(curves: dict, bundle) -> dict:
+def _stability(curves: dict[str, Any], bundle: Bundle) -> dict[str, Any]:
     """Is RAGD finite and bounded over every epoch?"""
     c = curves[K.RAGD.label]
     tr = np.asarray(c["train_rmse_bar"], dtype=float)
@@ -363,21 +379,22 @@ def _stability(curves: dict, bundle) -> dict:
             "max_abs_weight": float(max(np.abs(W).max(), np.abs(V).max()))}
 
 
-def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
+def run_job(job: Job, s: StudySettings, paths: dict[str, dict[Point, str]]) -> dict[str, Any]:
     """Train one job and score it; returns plain data (picklable, JSON-able).
 
     ``paths``: engine -> {(rpm, Nm, seed): processed file} (:func:`prepare_recordings`).
     """
+    from .model.baselines import PhysicalInverse
     from .process.dataset import load_cycles
 
-    paths = paths[job.engine]
+    files = paths[job.engine]
     t0 = time.perf_counter()
-    loaded = {}
+    loaded: dict[Point, CycleSet] = {}
 
-    def cycles_at(rpm, nm, seed):
+    def cycles_at(rpm: float, nm: float, seed: int) -> CycleSet:
         k = (float(rpm), float(nm), int(seed))
         if k not in loaded:
-            loaded[k] = load_cycles(paths[k])
+            loaded[k] = load_cycles(files[k])
         return loaded[k]
 
     ts = job_settings(s, job.key, job.seed)
@@ -388,8 +405,11 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
         sets, home = [cycles_at(*s.train_point, job.seed)], tuple(s.train_point)
         names = [f"{home[0]:g} rpm {home[1]:g} Nm, seed {job.seed}"]
     t = train_recordings(sets, ts, names=names)
-    bundle, cs, split = t.bundle, t.cycles, t.split
+    bundle, cs, split = t.trained, t.cycles, t.split
     phys = bundle.estimators.get(K.PHYSICAL_INVERSE)
+    assert phys is None or isinstance(phys, PhysicalInverse)
+    best_epoch = bundle.best_epoch
+    assert best_epoch is not None  # a trained bundle has its curves
     t_train = time.perf_counter() - t0
     results = []
     for rpm, nm in job.tests:
@@ -412,7 +432,7 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
                         "summaries": summ})
     return {"job": asdict(job), "inputs": list(ts.inputs), "hidden": ts.hidden,
             "n_train": int(len(split.train)), "n_val": int(len(split.val)),
-            "best_epoch": int(bundle.best_epoch),
+            "best_epoch": int(best_epoch),
             "tf_best_epoch": int(bundle.curves.get(f"{K.TEACHER_FORCED.value}_best_epoch", 0)),
             "stability": _stability(bundle.curves, bundle),
             "physical_inverse": None if phys is None else
@@ -421,12 +441,12 @@ def run_job(job: Job, s: StudySettings, paths: dict) -> dict:
             "train_s": t_train, "total_s": time.perf_counter() - t0, "results": results}
 
 
-def _worker_init():
+def _worker_init() -> None:
     os.environ["NUMBA_NUM_THREADS"] = "1"
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
+def run_study(s: StudySettings, progress: bool = True, log: Callable[[str], None] | None = print) -> Study:
     """Prepare the recordings, run every job (``s.jobs`` processes), write the report."""
     from tqdm import tqdm
 
@@ -469,7 +489,7 @@ def run_study(s: StudySettings, progress: bool = True, log=print) -> dict:
     return study
 
 
-def _engine_info(s: StudySettings, engine: str) -> dict:
+def _engine_info(s: StudySettings, engine: str) -> dict[str, Any]:
     """Report data of an engine: label, simulator settings, and the TDC offset measured."""
     info = {"label": engine_label(engine), "sim_config": SIM_ENGINES[engine],
             "index_angle_deg": sim_config(engine).encoder.index_angle_deg}
@@ -489,7 +509,7 @@ def _machine() -> str:
             f"{platform.python_version()}, numba {numba.__version__}, numpy {np.__version__}")
 
 
-def _jsonable(o):
+def _jsonable(o: Any) -> Any:
     if isinstance(o, dict):
         return {str(k): _jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
@@ -529,46 +549,46 @@ _COLS = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", "{:.2f}"),
          ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs", "{:.2f}"))
 
 
-def _val(summary, key, sub):
+def _val(summary: dict[str, Any], key: str, sub: str | None) -> float:
     """A figure of a summary; NaN when absent (results written before the figure existed)."""
     v = summary.get(key) if sub is None else (summary.get(key) or {}).get(sub)
     return float(v) if v is not None else float("nan")
 
 
-def _fmt(v, f):
+def _fmt(v: float, f: str) -> str:
     return "-" if not np.isfinite(v) else f.format(v)
 
 
-def _grid_seeds(s):
+def _grid_seeds(s: dict[str, Any]) -> list[int]:
     """Weight seeds of the multi-condition model (older results: the first seed)."""
     return list(s.get("grid_seeds") or s["seeds"][:1])
 
 
-def _seed_shown(s, key):
+def _seed_shown(s: dict[str, Any], key: str) -> int:
     """The seed whose run fills the summary and full tables."""
     return _grid_seeds(s)[0] if key == "multi" else s["seeds"][0]
 
 
-def _label(key):
+def _label(key: str) -> str:
     return MULTI[1] if key == "multi" else ROWS[key][0]
 
 
-def _point(r):
+def _point(r: dict[str, Any]) -> str:
     return f"{r['rpm']:g} rpm {r['nm']:g} Nm"
 
 
-def _find(study, key, seed, engine="default"):
+def _find(study: Study, key: str, seed: int, engine: str = "default") -> dict[str, Any] | None:
     for r in study["results"]:
         if r["job"]["key"] == key and r["job"]["seed"] == seed and r["job"].get("engine", "default") == engine:
             return r
     return None
 
 
-def _result_at(job_result, rpm, nm):
-    for r in job_result["results"]:
+def _result_at(job_result: dict[str, Any] | None, rpm: float, nm: float) -> dict[str, Any]:
+    for r in job_result["results"] if job_result is not None else ():
         if r["rpm"] == float(rpm) and r["nm"] == float(nm):
             return r
-    return None
+    raise KeyError(f"the study's results have no job result at {rpm:g} rpm {nm:g} Nm")
 
 
 class Criterion(NamedTuple):
@@ -579,7 +599,7 @@ class Criterion(NamedTuple):
     met: bool
 
 
-def acceptance(study) -> list[Criterion]:
+def acceptance(study: Study) -> list[Criterion]:
     """The accuracy acceptance items (:class:`Criterion` rows)."""
     s = study["settings"]
     seeds = s["seeds"]
@@ -648,16 +668,16 @@ TRAINED_TARGET = {"pmax_pct": 2.0, "theta_deg": 0.5, "corr": 0.95}
 INSIDE_TARGET = {"pmax_pct": 5.0, "theta_deg": 1.5}
 
 
-def _engines(s) -> list:
+def _engines(s: dict[str, Any]) -> list[str]:
     return list(s.get("engines") or ("default",))
 
 
-def _multi_runs(study, engine):
+def _multi_runs(study: Study, engine: str) -> list[tuple[int, dict[str, Any]]]:
     runs = [(sd, _find(study, "multi", sd, engine)) for sd in _grid_seeds(study["settings"])]
     return [(sd, jr) for sd, jr in runs if jr is not None]
 
 
-def inside_points(s) -> list:
+def inside_points(s: dict[str, Any]) -> list[tuple[float, ...]]:
     """Test points of the multi-condition model strictly inside the trained speed and load range."""
     rpms = [p[0] for p in s["grid_points"]]
     nms = [p[1] for p in s["grid_points"]]
@@ -665,7 +685,7 @@ def inside_points(s) -> list:
             if min(rpms) < p[0] < max(rpms) and min(nms) < p[1] < max(nms)]
 
 
-def map_acceptance(study) -> list[Criterion]:
+def map_acceptance(study: Study) -> list[Criterion]:
     """Issue 16's accuracy items (:class:`Criterion` rows), per engine, every weight seed."""
     s = study["settings"]
     rows = []
@@ -706,7 +726,7 @@ def map_acceptance(study) -> list[Criterion]:
     return rows
 
 
-def why_not_met(study) -> str:
+def why_not_met(study: Study) -> str:
     """The paragraph under issue 16's acceptance rows, computed from the results: the measured
     ranges (RAGD, the inverse model and, where scored, the lagged inverse, at the trained and
     the unseen points), which comparisons RAGD loses, and what its prior contributes."""
@@ -744,7 +764,7 @@ def why_not_met(study) -> str:
         lost = beaten_by(study, engine)
         all_lost += [(x, (x.rpm, x.nm) in trained) for x in lost]
         if lost:
-            groups = {}
+            groups: dict[tuple[str, str], int] = {}
             for x in lost:
                 groups[(x.baseline, x.figure)] = groups.get((x.baseline, x.figure), 0) + 1
             n_each = len(runs) * len(_result_points(runs))
@@ -799,7 +819,7 @@ def why_not_met(study) -> str:
     return text
 
 
-def _result_points(runs) -> list:
+def _result_points(runs: list[tuple[int, dict[str, Any]]]) -> list[tuple[float, float]]:
     return [(r["rpm"], r["nm"]) for r in runs[0][1]["results"]]
 
 
@@ -815,10 +835,10 @@ class Lost(NamedTuple):
     value: float      # the baseline's value
 
 
-def beaten_by(study, engine) -> list[Lost]:
+def beaten_by(study: Study, engine: str) -> list[Lost]:
     """Every comparison (:class:`Lost`) where a baseline does better than RAGD on a figure of
     :data:`MAP_FIGURES` (the average cycle has no correlation)."""
-    out = []
+    out: list[Lost] = []
     for sd, jr in _multi_runs(study, engine):
         for r in jr["results"]:
             for fname, key, sub, higher in MAP_FIGURES:
@@ -833,7 +853,7 @@ def beaten_by(study, engine) -> list[Lost]:
     return out
 
 
-def _map_tables(study) -> str:
+def _map_tables(study: Study) -> str:
     """Per engine: the multi-condition model at every point, mean over weight seeds (min .. max),
     RAGD beside the average cycle and the inverse model; then where RAGD loses."""
     s = study["settings"]
@@ -882,7 +902,7 @@ def _map_tables(study) -> str:
                      "figure, the weight seeds where it does better than RAGD, and both values (mean over those "
                      "seeds).\n")
             L.append("| baseline | point | figure | seeds | RAGD | baseline |\n|---|---|---|---|---|---|")
-            groups = {}
+            groups: dict[tuple[str, float, float, str], list[tuple[int, float, float]]] = {}
             for x in lost:
                 groups.setdefault((x.baseline, x.rpm, x.nm, x.figure), []).append((x.seed, x.ragd, x.value))
             for (base, rpm, nm, fname), items in groups.items():
@@ -894,7 +914,7 @@ def _map_tables(study) -> str:
     return "\n".join(L)
 
 
-def _spread_rows(study):
+def _spread_rows(study: Study) -> str:
     seeds = study["settings"]["seeds"]
     tp = tuple(study["settings"]["train_point"])
     lines = ["| row | method | " + " | ".join(c[0] for c in _COLS) + " |",
@@ -912,7 +932,7 @@ def _spread_rows(study):
     return "\n".join(lines)
 
 
-def _multi_seed_section(study, engine="default") -> str:
+def _multi_seed_section(study: Study, engine: str = "default") -> str:
     """The multi-condition model for every weight seed: RAGD at each of its test points."""
     s = study["settings"]
     runs = _multi_runs(study, engine)
@@ -939,7 +959,7 @@ def _multi_seed_section(study, engine="default") -> str:
     return "\n".join(L) + "\n"
 
 
-def write_report(study) -> str:
+def write_report(study: Study) -> str:
     """The markdown report of a study."""
     s = study["settings"]
     seeds = s["seeds"]
@@ -1125,7 +1145,7 @@ def write_report(study) -> str:
     return "\n".join(L) + "\n"
 
 
-def summary_text(study) -> str:
+def summary_text(study: Study) -> str:
     """Short console summary: acceptance lines and the runtime."""
     lines = [f"study finished in {study['total_s'] / 60:.1f} min; wrote {study['settings']['output']}"]
     for row in acceptance(study) + map_acceptance(study):

@@ -63,6 +63,7 @@ __all__ = ["Estimator", "CyclePosition", "EstimatorKind", "Progress", "estimator
 #: ``progress(epoch, train_rmse_bar, val_rmse_bar)`` of the epoch-wise trainers.
 Progress = Callable[[int, float, float], None]
 T = TypeVar("T")
+_Key = TypeVar("_Key", bound="EstimatorKind | str")
 
 
 class EstimatorKind(Enum):
@@ -130,7 +131,7 @@ def label_of(key: EstimatorKind | str) -> str:
     return key.label if isinstance(key, EstimatorKind) else str(key)
 
 
-def by_label(per_method: Mapping[EstimatorKind | str, T]) -> dict[str, T]:
+def by_label(per_method: Mapping[_Key, T]) -> dict[str, T]:
     """``per_method`` (EstimatorKind or name -> value) keyed by labels, in the same order (for files)."""
     return {label_of(k): v for k, v in per_method.items()}
 

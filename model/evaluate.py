@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -298,7 +298,10 @@ _COLUMNS = (
 )
 
 
-def format_table(summaries: Mapping[EstimatorKind | str, Mapping[str, Any]], fmt: str = "markdown") -> str:
+_Key = TypeVar("_Key", bound="EstimatorKind | str")
+
+
+def format_table(summaries: Mapping[_Key, Mapping[str, Any]], fmt: str = "markdown") -> str:
     """Side-by-side table of several methods.
 
     Parameters

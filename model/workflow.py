@@ -350,6 +350,13 @@ class Training:
     holdout: int | None = None
     bundle: Bundle | None = None
 
+    @property
+    def trained(self) -> Bundle:
+        """:attr:`bundle`, once trained (ValueError before: inside ``announce``)."""
+        if self.bundle is None:
+            raise ValueError("not trained yet: the bundle is set when train_recordings returns")
+        return self.bundle
+
 
 def _same_engine(sets: Sequence[CycleSet], names: Sequence[str]) -> None:
     first = sets[0].engine.to_metadata()

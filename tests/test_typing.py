@@ -11,7 +11,13 @@ import inspect
 import pytest
 
 ANNOTATED_MODULES = [
+    "crankpress",
+    "crankpress.cli",
+    "crankpress.cli.model",
+    "crankpress.cli.options",
     "crankpress.conventions",
+    "crankpress.demo",
+    "crankpress.study",
     "crankpress.recording",
     "crankpress.recording.blocks",
     "crankpress.recording.codec",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from .. import __version__
@@ -63,7 +64,7 @@ def error_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status.
 
     Every error ends as one line ``error: <file or option>: <what is wrong>`` on stderr and

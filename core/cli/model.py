@@ -5,17 +5,28 @@ from __future__ import annotations
 import argparse
 import inspect
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
 
 from ..model.workflow import INPUTS
 from .engine import add_engine_option, engine_override, resolve_for
 from .options import add_command, add_input, add_inputs, add_output, add_quiet, add_write_options
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..model.workflow import Bundle, EstimatorKey, Training, TrainSettings
+    from ..process.dataset import CycleSet
+
+#: Summaries of one recording (or pooled): method -> :func:`crankpress.model.evaluate.summarise` dict.
+Summaries = dict["EstimatorKey", dict[str, Any]]
+
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
               "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
 
 
-def _inputs(text: str) -> tuple:
+def _inputs(text: str) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in INPUTS]
     if bad or not names:
@@ -23,18 +34,18 @@ def _inputs(text: str) -> tuple:
     return names
 
 
-def _prior_choices() -> tuple:
+def _prior_choices() -> tuple[str, ...]:
     from ..model.workflow import AUTO_PRIOR, PRIORS, prior_cli
 
     return (AUTO_PRIOR, *map(prior_cli, PRIORS))
 
 
-def _default(func, name: str):
+def _default(func: Callable[..., Any], name: str) -> Any:
     """Default of the keyword ``name`` of ``func``, so a CLI default cannot drift from the code."""
     return inspect.signature(func).parameters[name].default
 
 
-def add_train(sub) -> None:
+def add_train(sub: argparse._SubParsersAction) -> None:
     from ..model.narx import NarxConfig
     from ..model.ragd import RagdConfig
     from ..model.workflow import Split
@@ -110,12 +121,12 @@ def add_train(sub) -> None:
     add_viewer_argument(p)
 
 
-def _progress_bar(total: int, quiet: bool):
+def _progress_bar(total: int, quiet: bool) -> Callable[[str, int, float, float], None]:
     from tqdm import tqdm
 
-    bars = {}
+    bars: dict[str, Any] = {}
 
-    def progress(method, epoch, train_rmse, val_rmse):
+    def progress(method: str, epoch: int, train_rmse: float, val_rmse: float) -> None:
         bar = bars.get(method)
         if bar is None:
             bar = bars[method] = tqdm(total=total, desc=f"{method:>14}", unit="epoch", disable=True if quiet else None)
@@ -127,7 +138,7 @@ def _progress_bar(total: int, quiet: bool):
     return progress
 
 
-def _holdout_index(args, files) -> int | None:
+def _holdout_index(args: argparse.Namespace, files: Sequence[Path]) -> int | None:
     if args.holdout_point is None:
         return None
     if len(files) < 3:
@@ -140,7 +151,7 @@ def _holdout_index(args, files) -> int | None:
     return same[0]
 
 
-def train_settings(args):
+def train_settings(args: argparse.Namespace) -> TrainSettings:
     """The :class:`~crankpress.model.workflow.TrainSettings` of ``crankpress train``'s options."""
     from ..model.workflow import AUTO_PRIOR, TrainSettings, parse_prior
 
@@ -152,7 +163,7 @@ def train_settings(args):
                          baselines=not args.no_baselines, holdout=_holdout_index(args, list(args.files)))
 
 
-def run_train(args) -> int:
+def run_train(args: argparse.Namespace) -> int:
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
     from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
@@ -169,24 +180,25 @@ def run_train(args) -> int:
             raise FileExistsError(f"{path} exists; choose another -o stem") from None
     sets = [cycles_with_engine(args, load_cycles(f)) for f in files]
 
-    def announce(t):
+    def announce(t: Training) -> None:
         print_split(files, t, args.inputs)
         if t.prior is not None:
             print(f"RAGD learns on a prior: {PRIORS[t.prior]}")
 
     t = train_recordings(sets, settings, names=[f.name for f in files], progress=_progress_bar(args.epochs, args.quiet),
                          announce=announce)
-    path = save_bundle(args.output, t.bundle, sources=tuple(files), overwrite=False)
-    show_training(args, t.bundle, sets[0], t.parts[0].test, path.stem)
-    print(f"\nwrote {path} (best epoch {t.bundle.best_epoch} of {args.epochs}); "
-          f"{validity_text(t.bundle.provenance[VALIDITY_KEY])}")
-    per_point, pooled = evaluate_points(t.bundle, sets, [p.test for p in t.parts])
+    bundle = t.trained
+    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=False)
+    show_training(args, bundle, sets[0], t.parts[0].test, path.stem)
+    print(f"\nwrote {path} (best epoch {bundle.best_epoch} of {args.epochs}); "
+          f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
+    per_point, pooled = evaluate_points(bundle, sets, [p.test for p in t.parts])
     print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text")
     print(PAPER_NOTE)
     return 0
 
 
-def print_split(files, t, inputs) -> None:
+def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> None:
     """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
     if len(files) == 1:
         split = t.split
@@ -201,14 +213,16 @@ def print_split(files, t, inputs) -> None:
           f"validating on {len(t.split.val)}; inputs {', '.join(inputs)}; velocity scaled by the mean speed")
 
 
-def validity_text(validity) -> str:
+def validity_text(validity: dict[str, Any]) -> str:
     """``trained at 1000-1600 rpm, 10-20 Nm``."""
     lo, hi = validity["speed_rpm"]
     load = validity.get("load_nm")
     return f"trained at {lo:.0f}-{hi:.0f} rpm, " + ("load unknown" if not load else f"{load[0]:g}-{load[1]:g} Nm")
 
 
-def print_point_tables(files, sets, counts, which, per_point, pooled, fmt, head: str = "") -> None:
+def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], counts: Sequence[int],
+                       which: str | Sequence[str], per_point: Sequence[Summaries], pooled: Summaries | None, fmt: str,
+                       head: str = "") -> None:
     """A table per recording (its operating point and scored cycle count), then the pooled one."""
     from ..model.evaluate import format_table
 
@@ -224,24 +238,26 @@ def print_point_tables(files, sets, counts, which, per_point, pooled, fmt, head:
             print(format_table(pooled, fmt))
 
 
-def warn_outside(bundle, cs, name, *, file=None):
+def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None = None) -> np.ndarray:
     """Print on stderr why cycles of ``cs`` lie outside the model's validity range; returns the flags."""
     from ..model.multi import outside_range, validity_of
 
-    flags, reasons = outside_range(validity_of(bundle), cs)
+    validity = validity_of(bundle)
+    flags, reasons = outside_range(validity, cs)
     for r in reasons:
-        print(f"warning: {name}: {r}; the model was {validity_text(validity_of(bundle))} and may be far off "
+        assert validity is not None  # no reasons without a range
+        print(f"warning: {name}: {r}; the model was {validity_text(validity)} and may be far off "
               "there", file=file or sys.stderr)
     return flags
 
 
-def cycles_with_engine(args, cs):
+def cycles_with_engine(args: argparse.Namespace, cs: CycleSet) -> CycleSet:
     """The CycleSet with the engine of ``--engine`` (else its own; a stderr warning when none)."""
     desc, note = resolve_for(cs.metadata, engine_override(args))
     return cs.with_engine(desc, note)
 
 
-def test_point_text(cs) -> str:
+def test_point_text(cs: CycleSet) -> str:
     """``1000 rpm, 10 Nm`` from the recording's test point; the speed measured from the cycles
     (mean crank speed) when the recording does not say, the load ``? Nm`` then."""
     import numpy as np
@@ -256,7 +272,7 @@ def test_point_text(cs) -> str:
     return f"{speed_text}, {'?' if load is None else format(load, 'g')} Nm"
 
 
-def show_training(args, bundle, cs, index, name: str) -> None:
+def show_training(args: argparse.Namespace, bundle: Bundle, cs: CycleSet, index: np.ndarray, name: str) -> None:
     """Training curves and the test cycles' reconstruction in the viewer (if one is asked for)."""
     import numpy as np
 
@@ -276,7 +292,7 @@ def show_training(args, bundle, cs, index, name: str) -> None:
     viewer.close()
 
 
-def add_evaluate(sub) -> None:
+def add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "evaluate", run_evaluate,
         help="score a trained model and its baselines on a processed recording",
@@ -299,7 +315,7 @@ def add_evaluate(sub) -> None:
     add_engine_option(p, "the processed recording's engine")
 
 
-def scored_index(bundle, cs):
+def scored_index(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, str]:
     """Indices of the cycles to score: all, or only unseen ones on a training recording
     (for a model of several recordings: the cycles of that recording it neither trained nor
     validated on)."""
@@ -315,7 +331,7 @@ def scored_index(bundle, cs):
     return np.array([i for i, c in enumerate(cs.cycles) if int(c) not in seen], dtype=int), "unseen"
 
 
-def run_evaluate(args) -> int:
+def run_evaluate(args: argparse.Namespace) -> int:
     from ..model.multi import evaluate_points
     from ..model.workflow import load_bundle
     from ..process.dataset import load_cycles
@@ -335,7 +351,7 @@ def run_evaluate(args) -> int:
 PREDICT_SUFFIX = "_pred"
 
 
-def add_predict(sub) -> None:
+def add_predict(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "predict", run_predict,
         help="write the reconstructed pressure and its cycle metrics into a derived MCAP",
@@ -362,7 +378,7 @@ def add_predict(sub) -> None:
     add_viewer_argument(p)
 
 
-def predict_outputs(files, output: Path) -> list:
+def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
     """Output path of every input: ``output`` itself for one recording (unless it is a folder),
     else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; two inputs of one stem are refused."""
     files = list(files)
@@ -377,7 +393,16 @@ def predict_outputs(files, output: Path) -> list:
     return outs
 
 
-def run_predict(args) -> int:
+def _flagged_warning(f: Path) -> Callable[[str], None]:
+    """``warn(reason)`` of :func:`crankpress.model.predict.write_predictions` for recording ``f``."""
+    def warn(r: str) -> None:
+        print(f"warning: {f.name}: {r}; those cycles are flagged (outside_validity markers on /events)",
+              file=sys.stderr)
+
+    return warn
+
+
+def run_predict(args: argparse.Namespace) -> int:
     from ..model.predict import write_predictions
     from ..process.dataset import load_cycles
     from .viewer import open_job_viewer
@@ -388,8 +413,7 @@ def run_predict(args) -> int:
     for f, out in zip(args.files, outs, strict=True):
         desc, note = resolve_for(load_cycles(f).metadata, engine_override(args))
         n = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
-                              warn=lambda r, f=f: print(f"warning: {f.name}: {r}; those cycles are flagged "
-                                                        "(outside_validity markers on /events)", file=sys.stderr))
+                              warn=_flagged_warning(f))
         print(f"wrote {out}: reconstructed pressure of {n} cycles")
     viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:
@@ -402,7 +426,7 @@ def run_predict(args) -> int:
     return 0
 
 
-def add_study(sub) -> None:
+def add_study(sub: argparse._SubParsersAction) -> None:
     from ..study import StudySettings
 
     s = StudySettings
@@ -449,10 +473,10 @@ def add_study(sub) -> None:
     add_quiet(p, "no progress bars")
 
 
-def run_study_cmd(args) -> int:
+def run_study_cmd(args: argparse.Namespace) -> int:
     from ..study import StudySettings, run_study
 
-    kw = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
+    kw: dict[str, Any] = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
     for name in ("epochs", "cycles", "train_cycles", "seeds", "engines"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)

@@ -6,28 +6,30 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "add_quiet", "add_write_options",
            "check_inputs"]
 
 
-def add_output(parser, help: str, *, required: bool = False, **kwargs) -> None:
+def add_output(parser: argparse.ArgumentParser, help: str, *, required: bool = False, **kwargs: Any) -> None:
     """``-o/--output PATH``: the file (or stem) the command writes; ``help`` says which."""
     parser.add_argument("-o", "--output", type=Path, required=required, help=help, **kwargs)
 
 
-def add_overwrite(parser) -> None:
+def add_overwrite(parser: argparse.ArgumentParser) -> None:
     """``--overwrite``: replace an existing output (commands refuse to by default)."""
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
 
 
-def add_quiet(parser, help: str = "no progress bar") -> None:
+def add_quiet(parser: argparse.ArgumentParser, help: str = "no progress bar") -> None:
     """``-q/--quiet``: no progress bar."""
     parser.add_argument("-q", "--quiet", action="store_true", help=help)
 
 
-def add_write_options(parser, output_help: str | None = None, *, required: bool = False,
+def add_write_options(parser: argparse.ArgumentParser, output_help: str | None = None, *, required: bool = False,
                       quiet: bool = True) -> None:
     """``-o/--output`` (when ``output_help`` is given), ``--overwrite`` and, with ``quiet``,
     ``-q/--quiet``, in that order: the options of a command that writes a recording."""
@@ -38,7 +40,8 @@ def add_write_options(parser, output_help: str | None = None, *, required: bool 
         add_quiet(parser)
 
 
-def add_command(sub, name: str, run, *, help: str, description: str, epilog: str):
+def add_command(sub: argparse._SubParsersAction, name: str, run: Callable[[argparse.Namespace], Any], *, help: str,
+                description: str, epilog: str) -> argparse.ArgumentParser:
     """Register subcommand ``name`` on ``sub`` and return its parser.
 
     ``help`` is its line in ``crankpress --help``; ``description`` and ``epilog`` (the
@@ -50,12 +53,12 @@ def add_command(sub, name: str, run, *, help: str, description: str, epilog: str
     return p
 
 
-def add_input(parser, *flags, expects: str, **kwargs):
+def add_input(parser: argparse.ArgumentParser, *flags: str, expects: str, **kwargs: Any) -> argparse.Action:
     """A file the command reads (``type=Path``); ``expects`` says what it must be ("a .mcap
     recording"). :func:`check_inputs` refuses a missing, empty or folder path before the
     command starts, naming the file (and option) and what was expected."""
     action = parser.add_argument(*flags, type=Path, **kwargs)
-    action.expects = expects
+    action.expects = expects  # type: ignore[attr-defined]  # read back by input_arguments (getattr)
     return action
 
 
@@ -67,21 +70,22 @@ class _ExpandGlobs(argparse.Action):
     a pattern (a quoted glob, which the shell did not expand), replaced by the files it
     matches, sorted; a pattern that matches nothing is kept for :func:`check_inputs` to name."""
 
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
         import glob
 
-        paths = []
+        paths: list[Path] = []
         for v in values:
             matches = sorted(glob.glob(v)) if any(c in v for c in GLOB_CHARS) and not Path(v).exists() else []
             paths.extend(Path(m) for m in matches or [v])
         setattr(namespace, self.dest, paths)
 
 
-def add_inputs(parser, *flags, expects: str, **kwargs):
+def add_inputs(parser: argparse.ArgumentParser, *flags: str, expects: str, **kwargs: Any) -> argparse.Action:
     """One or more files the command reads (``nargs="+"``, quoted glob patterns expanded);
     checked one by one as :func:`add_input` does."""
     action = parser.add_argument(*flags, nargs="+", action=_ExpandGlobs, **kwargs)
-    action.expects = expects
+    action.expects = expects  # type: ignore[attr-defined]  # read back by input_arguments (getattr)
     return action
 
 
@@ -103,12 +107,14 @@ def input_problem(path: Path, expects: str) -> str | None:
     return None
 
 
-def input_arguments(parser, args) -> list:
+def input_arguments(parser: argparse.ArgumentParser,
+                    args: argparse.Namespace) -> list[tuple[argparse.Action, Path, str]]:
     """``(action, path, expects)`` of every input file given to the subcommand of ``args``
     (the arguments declared with :func:`add_input`)."""
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    command = sub.choices.get(getattr(args, "command", None))
-    found = []
+    name = getattr(args, "command", None)
+    command = sub.choices.get(name) if name is not None else None
+    found: list[tuple[argparse.Action, Path, str]] = []
     for action in command._actions if command is not None else ():
         expects = getattr(action, "expects", None)
         path = getattr(args, action.dest, None)
@@ -117,7 +123,7 @@ def input_arguments(parser, args) -> list:
     return found
 
 
-def check_inputs(parser, args) -> None:
+def check_inputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Raise ValueError ``PATH: what is wrong`` for the first bad input file of ``args``:
     missing, a folder, unreadable or empty."""
     for action, path, expects in input_arguments(parser, args):
