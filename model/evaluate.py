@@ -2,8 +2,9 @@
 
 The merged trace is split back into cylinders by the 240 deg windows centred on each
 firing TDC. For every cycle and cylinder: Pmax error (% of measured Pmax), error of the
-crank angle of Pmax (deg, sub-degree by a parabola through the three samples around
-the maximum) and the pressure MSE over -30..+60 deg around firing TDC (bar^2). Given the
+crank angle of Pmax (deg; Pmax and its angle by the rule of the per-cycle figures,
+:func:`crankpress.process.metrics.peak_bar`, for both traces) and the pressure MSE over
+-30..+60 deg around firing TDC (bar^2). Given the
 engine geometry and the measured per-cylinder traces, also the net IMEP (bar) and MFB50
 (deg) of each cylinder cycle, reconstructed and measured (:func:`combustion_figures`).
 
@@ -26,12 +27,13 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
+from crankpress.process.metrics import peak_bar
 
 if TYPE_CHECKING:
     from crankpress.engine import EngineGeometry
     from crankpress.model.estimator import EstimatorKind
 
-__all__ = ["CycleErrors", "split_cylinders", "peak_refined", "combustion_figures", "cycle_errors", "summarise",
+__all__ = ["CycleErrors", "split_cylinders", "combustion_figures", "cycle_errors", "summarise",
            "format_table"]
 
 #: Window of the pressure MSE, deg relative to firing TDC (inclusive).
@@ -131,34 +133,6 @@ def split_cylinders(p_bar: np.ndarray, theta0_deg: float = CYCLE_START_DEG, step
     return out, local_deg
 
 
-def peak_refined(windows: np.ndarray, local_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Maximum and its angle with parabolic (three-point) refinement.
-
-    Parameters
-    ----------
-    windows : ndarray, shape (..., n_window)
-    local_deg : ndarray, shape (n_window,)
-        Uniform grid.
-
-    Returns
-    -------
-    pmax, theta_deg : ndarray, shape windows.shape[:-1]
-    """
-    w = np.asarray(windows, dtype=np.float64)
-    step = float(local_deg[1] - local_deg[0])
-    k = np.nanargmax(np.where(np.isnan(w), -np.inf, w), axis=-1)
-    k = np.clip(k, 1, w.shape[-1] - 2)
-    ym = np.take_along_axis(w, (k - 1)[..., None], -1)[..., 0]
-    y0 = np.take_along_axis(w, k[..., None], -1)[..., 0]
-    yp = np.take_along_axis(w, (k + 1)[..., None], -1)[..., 0]
-    den = ym - 2.0 * y0 + yp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        delta = np.where(den < 0.0, 0.5 * (ym - yp) / den, 0.0)
-    delta = np.clip(delta, -0.5, 0.5)
-    pmax = y0 - 0.25 * (ym - yp) * delta
-    return pmax, local_deg[k] + delta * step
-
-
 def combustion_figures(windows: np.ndarray, p_cyl_bar: np.ndarray, geometry: EngineGeometry,
                        theta0_deg: float = CYCLE_START_DEG, step_deg: float = 1.0,
                        firing_tdc_deg: Sequence[float] = FIRING_TDC_DEG) -> tuple[np.ndarray, np.ndarray]:
@@ -227,8 +201,10 @@ def cycle_errors(p_pred_bar: np.ndarray, p_meas_bar: np.ndarray, theta0_deg: flo
     """
     wp, local = split_cylinders(p_pred_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
     wm, _ = split_cylinders(p_meas_bar, theta0_deg, step_deg, firing_tdc_deg, window_deg)
-    pp, tp = peak_refined(wp, local)
-    pm, tm = peak_refined(wm, local)
+    # the Pmax rule of the per-cycle figures, for the measured and the reconstructed trace alike
+    step = float(local[1] - local[0])
+    pp, tp = peak_bar(float(local[0]), step, wp)
+    pm, tm = peak_bar(float(local[0]), step, wm)
     sel = (local >= MSE_WINDOW_DEG[0]) & (local <= MSE_WINDOW_DEG[1])
     mse = np.mean((wp[..., sel] - wm[..., sel]) ** 2, axis=-1)
     if geometry is None or p_cyl_meas_bar is None:
