@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+from ..recording.info import RecordingKind
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
 from .can_stream import ToothStreamDecoder
@@ -73,6 +74,7 @@ class CanLogSource(Source):
     """
 
     name = "can-log"
+    kind = RecordingKind.CAN_FRAMES
     suffixes = CAN_LOG_SUFFIXES
     description = "CAN log (.blf, .asc, candump .log, .trc) of the tooth stream, read with python-can"
     options = (

@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+from ..recording.info import RecordingKind
 from .can_frames import FrameLayout
 from .can_stream import ToothStreamDecoder
 from .sources import Option, Source, SourceError
@@ -72,6 +73,7 @@ class CanToothSource(Source):
     """
 
     name = "can"
+    kind = RecordingKind.CAN_FRAMES
     description = "tooth times streamed on a CAN bus, read live with python-can (docs/can-frame-layout.md)"
     options = (
         Option("--interface", str, "python-can interface: socketcan, pcan, vector, kvaser, virtual ..."),

@@ -78,8 +78,7 @@ def record(source, path, *, listeners=(), overwrite=False, progress=True, extra_
     "requested_cycles"}``); then the KeyboardInterrupt is raised again, carrying the
     summary as its ``summary`` attribute.
     """
-    metadata = {"source": {"name": source.name}}
-    metadata.update(source.metadata())
+    metadata = source.recording_metadata()
     metadata.update(extra_metadata or {})
     summary = RecordSummary(path=Path(path))
     live = list(listeners)

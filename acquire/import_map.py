@@ -45,8 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..engine import EngineDescription, EngineFileError
+from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.info import RecordingKind
 from .sampled_edges import (
     counter_block,
     detect_wheel,
@@ -120,6 +121,17 @@ class MappedFileSource(Source):
         Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
     )
 
+    def recording_kind(self):
+        """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth
+        wheel (``[edges.*]`` of kind teeth), else an encoder (its counters or sampled / edge
+        tracks); None without a crank signal."""
+        tables = [*self.map.sampled.values(), *self.map.edges.values()]
+        if any(t.get("kind", "teeth") == "teeth" for t in self.map.sampled.values()):
+            return RecordingKind.SAMPLED_WHEEL
+        if any(t.get("kind", "teeth") == "teeth" for t in self.map.edges.values()):
+            return RecordingKind.TOOTH_WHEEL
+        return RecordingKind.ENCODER if self.map.counters or tables else None
+
     @classmethod
     def from_options(cls, path, *, mapping=None, block_s=0.1) -> MappedFileSource:
         """The source of ``path``; ``mapping`` (``--map``) is required."""
@@ -167,7 +179,7 @@ def load_map(path) -> ImportMap:
     if any(k in data for k in ENGINE_SECTIONS):
         try:
             m.engine = EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
-                                                     f"mapping {path}")
+                                                     f"mapping {path}", EngineSource.MAPPING)
         except EngineFileError as exc:
             raise SourceError(str(exc)) from None
     for role, t in data.get("counters", {}).items():

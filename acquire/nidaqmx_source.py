@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.info import RecordingKind
 from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
@@ -213,6 +214,7 @@ class NidaqmxSource(Source):
     """Live NI-DAQmx acquisition (needs the ``nidaqmx`` package and the NI driver)."""
 
     name = "nidaqmx"
+    kind = RecordingKind.ENCODER
     description = "NI-DAQmx counters and ADC, armed on the TDC trigger (needs the nidaqmx extra and the NI driver)"
     options = (
         Option("--daq-config", Path, "NI-DAQmx task configuration (TOML, docs/importing.md)"),

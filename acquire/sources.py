@@ -103,6 +103,9 @@ class Source:
     metadata_sections: tuple[str, ...] = ()
     #: Expected duration in seconds, for progress bars (None if unknown).
     duration_s: float | None = None
+    #: What the recording's crank signal is (a :class:`~crankpress.recording.info.RecordingKind`;
+    #: None: no crank signal). A source whose kind depends on its options overrides :meth:`recording_kind`.
+    kind = None
 
     @classmethod
     def from_options(cls, *path, **options) -> Source:
@@ -121,6 +124,18 @@ class Source:
     def metadata(self) -> dict:
         """JSON-able metadata sections, e.g. ``{"engine": {...}, "test_point": {...}}``."""
         return {}
+
+    def recording_kind(self):
+        """The :class:`~crankpress.recording.info.RecordingKind` of what this source records (or None)."""
+        return self.kind
+
+    def recording_metadata(self) -> dict:
+        """Every metadata section a recording of this source stores: ``source`` (its ``name``
+        and declared ``kind``, which :class:`~crankpress.recording.info.RecordingInfo` reads)
+        and :meth:`metadata`."""
+        kind = self.recording_kind()
+        head = {"name": self.name, **({"kind": kind.value} if kind is not None else {})}
+        return {"source": head, **self.metadata()}
 
     def attachments(self) -> list:
         """``(name, media_type, bytes)`` tuples to store with the recording."""

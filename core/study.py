@@ -193,7 +193,7 @@ def engine_description(work: Path, engine: str, calibration):
 
     from .acquire.capture import record
     from .acquire.sim.testbed import SimTestBed
-    from .engine import EngineDescription, load_engine
+    from .engine_description import EngineDescription, load_engine
     from .process.tdc import find_tdc_offset
     from .recording.output import atomic_output
     from .recording.reader import open_recording
@@ -493,7 +493,7 @@ def _engine_info(s: StudySettings, engine: str) -> dict:
             "index_angle_deg": sim_config(engine).encoder.index_angle_deg}
     path = engine_work_dir(s, engine) / "engine.toml"
     if path.exists():
-        from .engine import load_engine
+        from .engine_description import load_engine
 
         info["tdc_offset_deg"] = load_engine(path).tdc_offset_deg
         info["index_guess_deg"] = index_guess_deg(engine)

@@ -16,11 +16,9 @@ import numpy as np
 
 from ..conventions import FIRING_TDC_DEG
 from ..engine import EngineGeometry
+from ..engine_description import PEGGING_METHODS
 from .pressure import AngleTrace
 from .state import evolve
-
-#: Values of :attr:`CyclesConfig.pegging_method`.
-PEGGING_METHODS = ("auto", "manifold", "polytropic", "fixed")
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..engine_description import EngineDescription
 from ..recording import blocks as B
 
 METRIC_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
@@ -48,6 +49,9 @@ class CycleSet:
         Time of each cycle's first sample, s since the recording's trigger.
     metadata : dict
         Metadata sections of the recording (engine, test point, provenance ...).
+    engine : EngineDescription
+        The recording's engine (its ``engine`` metadata, else the built-in defaults), parsed
+        once when the set is built.
     """
 
     cycles: np.ndarray
@@ -61,8 +65,13 @@ class CycleSet:
     metadata: dict = field(default_factory=dict)
     time_s: np.ndarray | None = None  # (n,) time of each cycle's first sample, s since the trigger
     cylinders: tuple = ()
+    engine: EngineDescription | None = None
 
     def __post_init__(self):
+        if self.engine is None:
+            from ..recording.info import RecordingInfo
+
+            object.__setattr__(self, "engine", RecordingInfo.from_metadata(self.metadata).engine)
         if not self.cylinders:  # older files: every cylinder
             object.__setattr__(self, "cylinders", tuple(range(1, self.pressure_bar.shape[-1] + 1)))
 
@@ -90,19 +99,12 @@ class CycleSet:
     def step_deg(self) -> float:
         return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
 
-    @property
-    def engine(self):
-        """The recording's :class:`~crankpress.engine.EngineDescription` (its ``engine``
-        metadata, else the built-in defaults)."""
-        from ..engine import resolve_engine
-
-        return resolve_engine(self.metadata)[0]
-
     def with_engine(self, engine, note: str) -> CycleSet:
         """The same cycles described by another engine (e.g. an ``--engine`` file): its
         ``engine`` metadata replaced and ``note`` as the provenance of the engine."""
         prov = {**self.metadata.get("provenance", {}), "engine": note}
-        return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(), "provenance": prov})
+        return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(), "provenance": prov},
+                       engine=engine)
 
     def firing_local_deg(self) -> np.ndarray:
         """Crank angle of every sample from the nearest firing TDC of any cylinder of the engine,
@@ -138,8 +140,9 @@ class CycleSet:
                          for i in range(len(self))]) if len(self) else np.zeros((0, self.theta_deg.shape[1]))
 
 
-def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
-    """Assemble a :class:`CycleSet` from derived blocks (as yielded by the pipeline)."""
+def cycle_set(derived_blocks, metadata: dict | None = None, engine: EngineDescription | None = None) -> CycleSet:
+    """Assemble a :class:`CycleSet` from derived blocks (as yielded by the pipeline), with the
+    recording's ``metadata`` and its ``engine`` (default: parsed from ``metadata``)."""
     kin, pressure, merged, metric_rows, dropped = [], {}, {}, {}, []
     for b in derived_blocks:
         if isinstance(b, B.Kinematics):
@@ -202,6 +205,7 @@ def cycle_set(derived_blocks, metadata: dict | None = None) -> CycleSet:
         metadata=dict(metadata or {}),
         time_s=np.array([r[6] for r in rows]),
         cylinders=cylinders,
+        engine=engine,
     )
 
 

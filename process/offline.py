@@ -1,8 +1,9 @@
 """Offline processing of a recording file into a derived recording (``crankpress process``).
 
-:func:`process_recording` picks the chain's configuration from the file's topics
-(:func:`~crankpress.process.pipeline.recording_kind`: test-bed encoder or tooth wheel),
-reads the raw topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
+:func:`process_recording` reads the file's :class:`~crankpress.recording.info.RecordingInfo`,
+configures the chain with :meth:`~crankpress.process.pipeline.PipelineConfig.for_recording`
+(test-bed encoder or tooth wheel, from the recording's declared kind), reads the raw
+topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
 :func:`~crankpress.process.pipeline.run` and writes the result with
 :func:`~crankpress.process.derived.write_derived`.
 """
@@ -10,25 +11,21 @@ reads the raw topics coalesced into runs of :data:`COALESCE_S` seconds, runs the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from ..engine import resolve_engine
 from ..recording import blocks as B
+from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .coalesce import coalesce
 from .derived import pressure_provenance, write_derived
-from .pipeline import PipelineConfig, PressureChannelError, recording_kind, run
+from .pipeline import PipelineConfig, run
 
-ADC_TOPIC = "/raw/adc"
-#: Sources whose tooth wheel is a sampled pickup signal: the tooth before the gap is left out
-#: of the angle map (PipelineConfig.skip_tooth_beside_gap).
-SAMPLED_WHEEL_SOURCES = ("tdms", "csv")
-RAW_TOPICS = ["/raw/encoder/rev", "/raw/encoder/deg", ADC_TOPIC]
+RAW_TOPICS = [*ENCODER_TOPICS, ADC_TOPIC]
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 
@@ -58,24 +55,21 @@ class ProcessSummary:
             self.imep_net_bar.append(d.imep_net_bar)
 
 
-def _raw_topics(src: Path, topics: list, kind: str) -> list:
-    if kind == "encoder":
+def raw_topics(info: RecordingInfo) -> list:
+    """The raw topics the chain reads from a recording (its encoder or its one tooth wheel,
+    and the ADC).
+
+    Raises
+    ------
+    ValueError
+        Several tooth wheels (names the file).
+    """
+    if info.chain == "encoder":
         return RAW_TOPICS
-    teeth = [t for t in topics if t.startswith("/raw/teeth/")]
+    teeth = list(info.tooth_topics)
     if len(teeth) > 1:
-        raise ValueError(f"{src}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
-    return teeth + [ADC_TOPIC] if ADC_TOPIC in topics else teeth
-
-
-def tooth_config(config: PipelineConfig, metadata: dict, topics: list) -> PipelineConfig:
-    """The tooth path's settings from a recording: pressure when it has ADC data, the
-    reference tooth's angle from the ``engine`` metadata's ``tdc_offset_deg`` (None when
-    absent: the wheel frame)."""
-    offset = metadata.get("engine", {}).get("tdc_offset_deg")
-    source = metadata.get("source", {}).get("name") if isinstance(metadata.get("source"), dict) else None
-    return replace(config, with_pressure=ADC_TOPIC in topics,
-                   tdc_offset_deg=None if offset is None else float(offset),
-                   skip_tooth_beside_gap=source in SAMPLED_WHEEL_SOURCES)
+        raise ValueError(f"{info.name}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
+    return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 
 def _with_progress(blocks, bar):
@@ -90,16 +84,10 @@ def _with_progress(blocks, bar):
     bar.update(bar.total - shown)
 
 
-def _first_analog_channels(rec):
-    """Channel names of the first raw analogue block, or None without one."""
-    for _, _, b in rec.iter_messages(["/raw/adc"]):
-        return [ch.name for ch in b.channels]
-    return None
-
-
 def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
                       progress: bool = True, listeners=(), pegging_method: str = "auto", engine=None,
-                      engine_note: str | None = None, **pipeline_options) -> ProcessSummary:
+                      engine_note: str | None = None, info: RecordingInfo | None = None,
+                      **pipeline_options) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -108,7 +96,8 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     kinematics at tooth resolution and, with ADC data (``/raw/adc``), pressure, cycles
     and metrics; its frame is the convention frame when the ``engine`` metadata gives
     ``tdc_offset_deg`` (the first tooth after the gap lies that many deg after the firing
-    TDC of cylinder 1), else the wheel frame (:func:`tooth_config`). The derived file's
+    TDC of cylinder 1), else the wheel frame. The chain is configured by
+    :meth:`~crankpress.process.pipeline.PipelineConfig.for_recording`. The derived file's
     metadata and provenance are those of :func:`~crankpress.process.derived.derived_metadata`.
 
     Parameters
@@ -116,7 +105,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     src, dst : path
         Raw recording; derived recording to create.
     calibration : EncoderCalibration or ToothCalibration, optional
-        Of the path the recording takes (:func:`~crankpress.process.pipeline.recording_kind`).
+        Of the path the recording takes (:attr:`~crankpress.recording.info.RecordingInfo.chain`).
     step_deg : float
         Crank-angle grid step of the encoder path, deg.
     overwrite : bool
@@ -133,38 +122,24 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     engine : EngineDescription, optional
         Overrides the recording's engine metadata (an ``--engine`` file); the derived file
         stores the engine used and, in its provenance, where it came from (``engine_note``,
-        default :func:`crankpress.engine.resolve_engine`'s).
+        default: ``--engine NAME``, or the recording's note).
+    info : RecordingInfo, optional
+        ``src``'s, when the caller has read it already.
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
     rec = open_recording(src)
-    topics = [t.topic for t in rec.topics()]
-    try:
-        kind = recording_kind(topics)
-    except ValueError as e:
-        raise ValueError(f"{src}: {e}") from None
-    raw = _raw_topics(src, topics, kind)
-    desc, note = resolve_engine(rec.metadata, engine)
-    peg = desc.pegging or {}  # the description's [pegging] table, unless the caller chose
-    if pegging_method == "auto" and peg.get("method"):
-        pegging_method = peg["method"]
-    for key in ("intake_bdc_bar", "polytropic_n"):
-        if key in peg:
-            pipeline_options.setdefault(key, peg[key])
-    channels = _first_analog_channels(rec)
-    try:
-        config = PipelineConfig.from_metadata(rec.metadata, engine=desc, kind=kind, calibration=calibration,
-                                              step_deg=step_deg, pegging_method=pegging_method, channels=channels,
-                                              **pipeline_options)
-    except PressureChannelError as e:
-        raise PressureChannelError(f"{src}: {e}") from None
-    source_metadata = {**rec.metadata, "engine": desc.to_metadata()}
-    if kind == "teeth":  # the reference tooth's angle is known only when a description says it
-        config = tooth_config(config, rec.metadata if engine is None else source_metadata, topics)
+    info = info if info is not None else RecordingInfo.from_recording(rec)
+    raw = raw_topics(info)
+    config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
+                                          pegging_method=pegging_method, **pipeline_options)
+    desc = engine if engine is not None else info.engine
+    note = engine_note or engine_provenance(info, engine)
+    source_metadata = {**info.metadata, "engine": desc.to_metadata()}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total)
-    if channels is not None and config.with_pressure:
+    if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
     bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
@@ -175,11 +150,20 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite,
-                      provenance={"engine": engine_note or note})
+                      provenance={"engine": note})
     finally:
         bar.close()
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def engine_provenance(info: RecordingInfo, engine=None) -> str:
+    """Where the engine used for ``info`` came from (the derived file's provenance ``engine``):
+    ``--engine NAME`` (noting when it overrides the recording's), else the recording's note."""
+    if engine is None:
+        return info.engine_note
+    return f"--engine {Path(engine.origin).name}" + ("" if info.engine.is_default else
+                                                      " (overrides the recording's metadata)")
 
 
 def describe_pressure(pressure: dict) -> str:

@@ -1,7 +1,8 @@
 """The processing chain: raw blocks in, derived blocks out, live or offline.
 
-Two configurations of one chain (:attr:`PipelineConfig.kind`, chosen from a recording's
-topics by :func:`recording_kind`):
+Two configurations of one chain (:attr:`PipelineConfig.kind`, from the recording's declared
+kind, :attr:`crankpress.recording.info.RecordingKind.chain`); :meth:`PipelineConfig.for_recording`
+is the one constructor of the chain's settings for a recording:
 
 ```
 "encoder" (test-bed encoder + ADC):
@@ -35,17 +36,17 @@ recording's provenance says which (:func:`~crankpress.process.derived.frame_of`)
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..engine import EngineDescription, EngineGeometry, resolve_engine
+from ..engine import EngineGeometry
+from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
+from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, RecordingInfo
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
-from .cycle_store import PEGGING_METHODS
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
@@ -59,50 +60,8 @@ from .tooth_map import frame_shift_deg, kinematics_step_deg, on_adc_time_base, o
 
 #: Values of :attr:`PipelineConfig.kind`.
 KINDS = ("encoder", "teeth")
-#: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
-CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
-#: The manifold pressure channel (absolute bar), needed by two-BDC pegging only.
-MANIFOLD_CHANNEL = "p_man"
-
-
 class PressureChannelError(ValueError):
     """The recording's pressure channels do not fit the engine or the pegging method."""
-
-
-def analog_channel_names(metadata: dict):
-    """Analogue channel names (roles) of a recording's ``sensors.adc`` metadata, or None.
-
-    Takes the simulator's / recorder's form (``{"channels": [{"name": ...}, ...]}``) and
-    the importers' (``{role: {...}, ...}``).
-    """
-    adc = metadata.get("sensors", {}).get("adc")
-    if not isinstance(adc, dict):
-        return None
-    chans = adc.get("channels")
-    if isinstance(chans, list):
-        return [c["name"] for c in chans if isinstance(c, dict) and "name" in c]
-    names = [k for k in adc if CYLINDER_CHANNEL.match(k) or k == MANIFOLD_CHANNEL]
-    return names or None
-
-
-def recording_kind(topics) -> str:
-    """Which configuration of the chain processes a recording with these topics.
-
-    ``"encoder"`` when it has raw encoder topics (``/raw/encoder/...``), else ``"teeth"``
-    when it has tooth topics (``/raw/teeth/...``).
-
-    Raises
-    ------
-    ValueError
-        Neither (not a raw recording).
-    """
-    topics = list(topics)
-    if any(t.startswith("/raw/encoder/") for t in topics):
-        return "encoder"
-    if any(t.startswith("/raw/teeth/") for t in topics):
-        return "teeth"
-    raise ValueError("no raw encoder topics (/raw/encoder/...) nor tooth topics (/raw/teeth/...); "
-                     "is it a raw recording?")
 
 
 @dataclass(frozen=True)
@@ -178,27 +137,55 @@ class PipelineConfig:
     manifold: bool = True
 
     @classmethod
-    def from_metadata(cls, metadata: dict, engine: EngineDescription | None = None, *, channels=None,
-                      **kwargs) -> PipelineConfig:
-        """Config for a recording: the engine ``engine`` (e.g. an ``--engine`` file) if given,
-        else the ``engine`` metadata section, else the built-in defaults
-        (:func:`crankpress.engine.resolve_engine`: geometry and TDC offsets), its counters'
-        origin, and its pressure channels (``channels``, else those of ``sensors.adc``, see
-        :meth:`with_channels`)."""
-        desc, _ = resolve_engine(metadata, engine)
-        kwargs.setdefault("counters", counter_origin_from_metadata(metadata))
-        cfg = cls.from_engine(desc, **kwargs)
-        channels = channels if channels is not None else analog_channel_names(metadata)
-        if channels and cfg.with_pressure:
-            cfg = cfg.with_channels(channels)
-        return cfg
+    def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None, calibration=None,
+                      **overrides) -> PipelineConfig:
+        """The chain's settings for a recording: the one constructor every command uses.
 
-    @classmethod
-    def from_engine(cls, engine: EngineDescription, **kwargs) -> PipelineConfig:
-        """Config with an engine description's geometry and TDC offsets."""
-        kwargs.setdefault("tdc_offset_deg", engine.tdc_offset_deg)
-        kwargs.setdefault("cylinder_tdc_offset_deg", engine.cylinder_tdc_offset_deg)
-        return cls(geometry=engine.geometry, **kwargs)
+        From ``info``: the chain's configuration (its declared kind), the engine (``engine``,
+        e.g. an ``--engine`` file, else the recording's, else the built-in defaults: geometry,
+        TDC offsets, the ``[pegging]`` table unless ``pegging_method`` is given other than
+        "auto"), the counters' origin, and the pressure channels (:meth:`with_channels`). The
+        tooth path processes pressure when the recording has ADC data and leaves the tooth
+        beside the gap out of the angle map on a sampled wheel.
+
+        Parameters
+        ----------
+        info : RecordingInfo
+        engine : EngineDescription, optional
+            Overrides the recording's engine.
+        calibration : EncoderCalibration or ToothCalibration, optional
+        **overrides
+            Further :class:`PipelineConfig` fields (``step_deg``, ``pegging_method``,
+            ``polytropic_n``, ``tdc_offset_deg`` ...); they win over the above.
+
+        Raises
+        ------
+        ValueError
+            The recording has no raw crank topics (and ``kind`` is not given).
+        PressureChannelError
+            Its channels do not fit the engine or the pegging method (names the file).
+        """
+
+        desc = engine if engine is not None else info.engine
+        kind = overrides.pop("kind", None) or info.chain
+        peg = desc.pegging or {}
+        method = overrides.pop("pegging_method", "auto")
+        if method == "auto" and peg.get("method"):
+            method = peg["method"]
+        fields = {"kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
+                  "tdc_offset_deg": desc.tdc_offset_deg, "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
+                  "counters": counter_origin_from_metadata(info.metadata)}
+        fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
+        if kind == "teeth":
+            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.sampled_wheel)
+        fields.update(overrides)
+        cfg = cls(**fields)
+        if info.analog_channels and cfg.with_pressure:
+            try:
+                cfg = cfg.with_channels(info.analog_channels)
+            except PressureChannelError as e:
+                raise PressureChannelError(f"{info.name}: {e}") from None
+        return cfg
 
     def with_channels(self, channels) -> PipelineConfig:
         """This config with the pressure and cycle settings for the recorded analogue
@@ -265,19 +252,14 @@ class PipelineConfig:
 
     @property
     def index_angle_deg(self) -> float:
-        """Convention-frame angle of the index edge: ``tdc_offset_deg`` less the correction of
-        cylinder 1, deg (what the encoder path adds to every mark angle)."""
-        corr = self.cylinder_tdc_offset_deg
-        return float((self.tdc_offset_deg or 0.0) - (corr[0] if corr is not None else 0.0))
+        """Convention-frame angle of the index edge, deg (what the encoder path adds to every
+        mark angle; :func:`crankpress.engine_description.index_angle_deg`)."""
+        return index_angle_deg(self.tdc_offset_deg, self.cylinder_tdc_offset_deg)
 
     @property
     def firing_tdc_deg(self) -> tuple:
         """Corrected firing TDC of every cylinder in the convention frame, deg."""
-        tdc = self.geometry.firing_tdc_deg
-        corr = self.cylinder_tdc_offset_deg
-        if corr is None:
-            return tuple(float(t) for t in tdc)
-        return tuple(float(t + c - corr[0]) for t, c in zip(tdc, corr))
+        return corrected_firing_tdc_deg(self.geometry.firing_tdc_deg, self.cylinder_tdc_offset_deg)
 
 
 @dataclass(frozen=True)
@@ -355,8 +337,10 @@ def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
     ccs = cyc_out.cylinder_cycles
     # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
     for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()):
-        out.append(B.CycleMetrics(cc.cycle, cc.cylinder, cc.firing_tdc_deg, m[0], m[1], m[2], m[3], m[4],
-                                  m[5], m[6], m[7], cc.t_firing_tdc_s))
+        out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
+                                  pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
+                                  pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
+                                  time_s=cc.t_firing_tdc_s))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",

@@ -338,7 +338,7 @@ def _continuous_pressure(blocks):
 
 
 def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0, step_deg: float = 0.1,
-                    geometry: EngineGeometry | None = None, min_cycles: int = 10) -> TdcResult:
+                    engine=None, min_cycles: int = 10) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
     Parameters
@@ -353,8 +353,8 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
         answer does not depend on how (or whether) the pipeline applies an offset.
     step_deg : float
         Fine grid step, deg (it must divide 180).
-    geometry : EngineGeometry, optional
-        Overrides the recording's ``engine`` metadata.
+    engine : EngineDescription, optional
+        Overrides the recording's engine (its geometry and pegging; never its TDC offsets).
     min_cycles : int
         Fewer usable cycles per cylinder than this give a warning.
 
@@ -363,26 +363,24 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
     TdcError
         No usable cylinder-cycle (the reasons are in the message).
     """
-    import dataclasses
-
     from ..recording import blocks as B
+    from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
     from .coalesce import coalesce
     from .offline import COALESCE_S, RAW_TOPICS
-    from .pipeline import PipelineConfig, recording_kind, run
+    from .pipeline import PipelineConfig, run
 
     rec = open_recording(path)
+    info = RecordingInfo.from_recording(rec)
     try:
-        kind = recording_kind(t.topic for t in rec.topics())
+        kind = info.chain
     except ValueError as e:
-        raise TdcError(f"{path}: {e}") from None
+        raise TdcError(str(e)) from None
     if kind != "encoder":
         raise TdcError(f"{path}: a tooth-wheel recording has no cylinder pressure path; "
                        "record an encoder and pressure channels")
-    config = PipelineConfig.from_metadata(rec.metadata, calibration=calibration, step_deg=step_deg)
-    if geometry is not None:
-        config = dataclasses.replace(config, geometry=geometry)
-    config = dataclasses.replace(config, tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)  # the index frame
+    config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
+                                          tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)  # the index frame
     pressure, skipped = [], []
     blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
     for d in run(blocks, config):
@@ -390,7 +388,7 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
             pressure.append(d)
         elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
             skipped.append(d.detail)
-    tp = rec.metadata.get("test_point", {})
+    tp = info.test_point
     cont = _continuous_pressure(pressure)
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "

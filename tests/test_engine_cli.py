@@ -18,7 +18,7 @@ from test_tdms_import import MAP, _write_tdms  # noqa: E402
 from crankpress.acquire.capture import record  # noqa: E402
 from crankpress.acquire.sim.config import SimConfig  # noqa: E402
 from crankpress.acquire.sim.testbed import SimTestBed  # noqa: E402
-from crankpress.engine import EngineDescription, load_engine  # noqa: E402
+from crankpress.engine_description import EngineDescription, load_engine  # noqa: E402
 from crankpress.process.calibration import EncoderCalibration  # noqa: E402
 from crankpress.recording import blocks as B  # noqa: E402
 from crankpress.recording.reader import open_recording  # noqa: E402

@@ -127,7 +127,7 @@ def test_second_engine_is_processed_with_its_measured_tdc_offset(report):
     processes with it, so Pmax lies after TDC and the IMEP is that of a loaded engine."""
     import numpy as np
 
-    from crankpress.engine import load_engine
+    from crankpress.engine_description import load_engine
     from crankpress.process.dataset import load_cycles
 
     d, text, raw = report

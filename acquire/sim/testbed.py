@@ -40,6 +40,7 @@ from crankpress.recording.blocks import (
     TruthKinematics,
     TruthPressure,
 )
+from crankpress.recording.info import RecordingKind
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -76,6 +77,7 @@ class SimTestBed(Source):
     """
 
     name = "sim"
+    kind = RecordingKind.ENCODER
     description = "the simulated test bed (engine or encoder coast-down rig), ground truth under /truth/"
     options = (
         Option("--rpm", float, "speed set point, rpm (default 1000)", 1000.0),

@@ -163,18 +163,19 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
     from ..process.pipeline import LivePipeline, PipelineConfig
-    from .engine import resolve_for
+    from ..recording.info import RecordingInfo
+    from .engine import warn_default_engine
 
-    meta = {**source.metadata(), **(extra or {})}
-    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
-    desc, note = resolve_for(meta)
-    config = PipelineConfig.from_metadata(meta, engine=desc, calibration=cal)
+    info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
+    warn_default_engine(info.engine)
+    config = PipelineConfig.for_recording(info, calibration=cal)
     from ..recording.output import incomplete_path
 
     path = out.with_name(out.stem + "_processed.mcap")
-    derived = open_derived(path, config, source_metadata={**meta, "engine": desc.to_metadata()},
+    derived = open_derived(path, config, source_metadata={**info.metadata, "engine": info.engine.to_metadata()},
                            source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
-                           keep_partial_as=incomplete_path(path), provenance={"engine": note})
+                           keep_partial_as=incomplete_path(path), provenance={"engine": info.engine_note})
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 

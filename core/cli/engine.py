@@ -18,22 +18,33 @@ def add_engine_option(parser, what: str = "the recording's engine metadata") -> 
 
 
 def engine_override(args):
-    """The :class:`~crankpress.engine.EngineDescription` of ``--engine`` (None when not given)."""
-    from ..engine import load_engine
+    """The :class:`~crankpress.engine_description.EngineDescription` of ``--engine`` (None when not given)."""
+    from ..engine_description import load_engine
 
     path = getattr(args, "engine", None)
     return load_engine(path) if path is not None else None
 
 
 def resolve_for(metadata: dict, override=None, *, warn: bool = True):
-    """The engine to use for a recording and its provenance note (:func:`crankpress.engine.resolve_engine`);
-    with ``warn``, one stderr line when nothing describes the engine (naming the defaults used)."""
-    from ..engine import default_engine_warning, resolve_engine
+    """The engine to use for a recording's metadata and its provenance note (``override`` >
+    the recording's :class:`~crankpress.recording.info.RecordingInfo` engine > the defaults);
+    with ``warn``, one stderr line when nothing describes the engine (:func:`warn_default_engine`)."""
+    from ..process.offline import engine_provenance
+    from ..recording.info import RecordingInfo
 
-    desc, note = resolve_engine(metadata, override)
-    if warn and desc.is_default:
+    info = RecordingInfo.from_metadata(metadata)
+    desc = override if override is not None else info.engine
+    if warn:
+        warn_default_engine(desc)
+    return desc, engine_provenance(info, override)
+
+
+def warn_default_engine(desc) -> None:
+    """One stderr line when ``desc`` is the built-in default (naming the defaults used)."""
+    from ..engine_description import default_engine_warning
+
+    if desc.is_default:
         print(default_engine_warning(desc), file=sys.stderr)
-    return desc, note
 
 
 def test_point_section(desc, speed_rpm=None, load_nm=None) -> dict | None:
@@ -71,7 +82,7 @@ def add_engine_config(sub) -> None:
 
 
 def run_engine_config(args) -> int:
-    from ..engine import EngineDescription
+    from ..engine_description import EngineDescription
 
     text = EngineDescription().to_toml()
     if args.output is None:

@@ -99,7 +99,9 @@ def add_process(sub) -> None:
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
-    p.add_argument("--pegging", choices=("auto", "manifold", "polytropic", "fixed"), default="auto",
+    from ..engine_description import PEGGING_METHODS
+
+    p.add_argument("--pegging", choices=PEGGING_METHODS, default="auto",
                    help="how the piezo pressure is pegged: two-BDC on the manifold pressure p_man, a polytropic "
                         "fit on compression, or a fixed pressure at intake BDC; auto (default) = manifold when "
                         "p_man is recorded, else polytropic")
@@ -117,7 +119,7 @@ def add_process(sub) -> None:
 
 def run_process(args) -> int:
     from ..process.offline import format_summary, process_recording
-    from ..process.pipeline import recording_kind
+    from ..recording.info import ENCODER_TOPICS, RecordingInfo
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
@@ -130,38 +132,36 @@ def run_process(args) -> int:
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
                  overwrite=args.overwrite, what="a recording")
-    from .engine import engine_override, resolve_for
+    from .engine import engine_override, warn_default_engine
 
     override = engine_override(args)
     rec = open_recording(args.file)
-    resolve_for(rec.metadata, override)  # the warning when nothing describes the engine
-    try:
-        kind = recording_kind(t.topic for t in rec.topics())
-    except ValueError as e:
-        raise ValueError(f"{args.file}: {e}") from None
-    if kind == "teeth":
+    info = RecordingInfo.from_recording(rec)
+    engine = override if override is not None else info.engine
+    warn_default_engine(engine)
+    if info.chain == "teeth":
         from ..process.tooth_calibration import ToothCalibration
 
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-        if override is None and rec.metadata.get("engine", {}).get("tdc_offset_deg") is None:
+        if engine.tdc_offset_deg is None:
             print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
                   "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
         from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
-        cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
+        cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
         if cal is None:
             print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
-            check_against_recording(cal, (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"])),
+            check_against_recording(cal, (b for _, _, b in rec.iter_messages(list(ENCODER_TOPICS))),
                                     str(args.encoder))
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet, pegging_method=args.pegging, engine=override,
+                                progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
     if viewer is not None:
         viewer.close()

@@ -3,16 +3,9 @@
 from __future__ import annotations
 
 import math
-import re
-import sys
 from pathlib import Path
 
 from .options import add_command, add_input, add_output, add_overwrite
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 #: Largest accepted difference between the two methods, deg (``--tolerance``).
 DEFAULT_TOLERANCE_DEG = 0.2
@@ -55,55 +48,6 @@ def add_tdc(sub) -> None:
                    help="largest accepted difference between the two methods, deg (default %(default)s)")
     p.add_argument("--min-cycles", type=int, default=10,
                    help="warn when a cylinder has fewer usable cycles (default %(default)s)")
-
-
-_OFFSET_LINE = re.compile(r"^(\s*tdc_offset_deg\s*=\s*)([^#\n]*?)(\s*(#.*)?)$")
-_TABLE_LINE = re.compile(r"^\s*\[")
-
-
-def set_tdc_offset(text: str, offset_deg: float) -> str:
-    """``text`` of an engine description with ``[engine] tdc_offset_deg`` set; other lines unchanged.
-
-    The value of an existing ``tdc_offset_deg`` line of the ``[engine]`` table is replaced
-    (its comment kept); otherwise the line is added right after the ``[engine]`` header, or
-    an ``[engine]`` table is appended.
-    """
-    value = f"{offset_deg:.3f}"
-    lines = text.splitlines(keepends=True)
-    in_engine, header = False, None
-    for i, line in enumerate(lines):
-        stripped = line.strip()
-        if _TABLE_LINE.match(line):
-            in_engine = stripped.split("#")[0].strip() == "[engine]"
-            if in_engine:
-                header = i
-            continue
-        m = _OFFSET_LINE.match(line.rstrip("\r\n")) if in_engine else None
-        if m:
-            end = line[len(line.rstrip("\r\n")):]
-            lines[i] = f"{m.group(1)}{value}{m.group(3) or ''}{end}"
-            return "".join(lines)
-    new = (f"tdc_offset_deg = {value}    # the index edge lies this many crank deg after the firing TDC of "
-           "cylinder 1 (crankpress tdc)\n")
-    if header is not None:
-        lines.insert(header + 1, new)
-        return "".join(lines)
-    sep = "" if not text or text.endswith("\n") else "\n"
-    return text + sep + ("\n" if text else "") + "[engine]\n" + new
-
-
-def _minimal_engine_text(metadata: dict, source: Path) -> str:
-    eng = metadata.get("engine", {})
-    lines = [f"# engine description written by `crankpress tdc {source.name}`", "[engine]"]
-    for key, mm in (("bore_m", "bore_mm"), ("stroke_m", "stroke_mm"), ("conrod_m", "conrod_mm")):
-        if key in eng:
-            lines.append(f"{mm} = {1e3 * float(eng[key]):.4g}")
-    if "compression_ratio" in eng:
-        lines.append(f"compression_ratio = {float(eng['compression_ratio']):g}")
-    if "firing_tdc_deg" in eng:
-        lines.append(f"cylinders = {len(eng['firing_tdc_deg'])}")
-        lines.append("firing_tdc_deg = [" + ", ".join(f"{float(v):g}" for v in eng["firing_tdc_deg"]) + "]")
-    return "\n".join(lines) + "\n"
 
 
 def _fmt(v: float) -> str:
@@ -151,7 +95,6 @@ def run_tdc(args) -> int:
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.tdc import TdcError, find_tdc_offset
     from ..recording.output import atomic_output, check_output
-    from ..recording.reader import open_recording
 
     step = args.step
     if not (math.isfinite(step) and 0 < step <= 1.0 and _whole(step / 0.1) and _whole(180.0 / step)):
@@ -162,30 +105,28 @@ def run_tdc(args) -> int:
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
-    from ..engine import load_engine
+    from ..engine_description import load_engine, set_tdc_offset_text
+    from ..recording.info import read_info
 
     engine = load_engine(args.engine) if args.engine else None
-    rec = open_recording(args.file)
-    geometry = engine.geometry if engine is not None else None
-    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(rec.metadata)) if args.encoder else None
+    info = read_info(args.file)
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
-    expected = engine.tdc_offset_deg if engine is not None else 0.0
+    expected = engine.tdc_offset_deg if engine is not None and engine.tdc_offset_deg is not None else 0.0
     res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
-                          step_deg=args.step, geometry=geometry, min_cycles=args.min_cycles)
+                          step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
     print(format_tdc_summary(res, args.file, args.tolerance))
     if not res.disagreement_deg <= args.tolerance:
         raise TdcError(f"{args.file}: the thermodynamic and symmetry methods differ by {res.disagreement_deg:.3f} "
                        f"deg, more than --tolerance {args.tolerance:g} deg; nothing written. Check that the "
                        "cycles are motored and the pegging (manifold channel), or record more cycles")
     if args.output is not None:
-        if args.engine:
-            text = set_tdc_offset(args.engine.read_text(), res.offset_deg)
-        else:
-            text = set_tdc_offset(_minimal_engine_text(rec.metadata, args.file), res.offset_deg)
-        written = tomllib.loads(text)["engine"]["tdc_offset_deg"]
-        if abs(written - round(res.offset_deg, 3)) > 1e-9:  # pragma: no cover - a broken edit
-            raise ValueError(f"{args.output}: the offset could not be written into the engine description")
+        try:  # a user's file keeps its other keys and comments; else the recording's engine, whole
+            text = set_tdc_offset_text(args.engine.read_text() if args.engine else info.engine.to_toml(),
+                                       res.offset_deg)
+        except ValueError as e:
+            raise ValueError(f"{args.output}: {e}") from None
         with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description") as tmp:
             Path(tmp).write_text(text)
         print(f"wrote {args.output}")

@@ -165,6 +165,7 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
     """
     from ..recording import blocks as B
     from ..recording.codec import DERIVED_PREFIX, TRUTH_PREFIX
+    from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
     from ..viz.blueprint import build_blueprint
     from ..viz.log_blocks import BlockLogger, log_provenance, provenance_markdown
@@ -172,7 +173,8 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
 
     path = Path(path)
     recording = open_recording(path)
-    topics = [t.topic for t in recording.topics()]
+    info = RecordingInfo.from_recording(recording)
+    topics = list(info.topics)
     has_derived = any(t.startswith(DERIVED_PREFIX) for t in topics)
     run_pipeline = reprocess or not has_derived
     wanted = [t for t in topics if (include_truth or not t.startswith(TRUTH_PREFIX))
@@ -181,14 +183,15 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
     if run_pipeline:
         from ..process import pipeline
 
-        config = pipeline.PipelineConfig.from_metadata(recording.metadata, calibration=calibration)
+        config = pipeline.PipelineConfig.for_recording(info, calibration=calibration)
         trigger_deg = _pipeline_phase_deg(recording, lambda raw: pipeline.run(raw, config=config))
     else:
         trigger_deg = _file_phase_deg(recording)
     if trigger_deg is None:
         trigger_deg = 0.0
-        summary.notes.append("firing TDC unknown (no derived kinematics): the raw encoder's crank angle "
-                             "is in the trigger frame (0 = the start trigger)")
+        if info.kind is not None and info.kind.chain == "encoder":  # only an encoder is put on that timeline
+            summary.notes.append("firing TDC unknown (no derived kinematics): the raw encoder's crank angle "
+                                 "is in the trigger frame (0 = the start trigger)")
     extra = {"processing": "crankpress pipeline (this run)" if run_pipeline else "derived topics of the file"}
     if model is not None:
         extra["model"] = str(model)
@@ -209,14 +212,18 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
             keep = (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics) if model is not None else ()
             derived = [b for b in blocks if isinstance(b, keep)]
         if model is not None:
-            from ..model.predict import reconstruct
+            from ..model.multi import outside_range, validity_of
+            from ..model.predict import reconstruction_arrays
+            from ..model.workflow import load_bundle
+            from ..process.dataset import cycle_set
             from ..viz.log_model import log_reconstruction
 
-            def outside(reason):
+            bundle = load_bundle(model)
+            cs = cycle_set(derived, metadata=info.metadata, engine=info.engine)  # scored with the recording's engine
+            for reason in outside_range(validity_of(bundle), cs)[1]:
                 print(f"warning: {path.name}: {reason}; the model {Path(model).name} may be far off there",
                       file=sys.stderr)
-
-            viewer.call(log_reconstruction, **reconstruct(model, derived, warn=outside))
+            viewer.call(log_reconstruction, **reconstruction_arrays(bundle, cs))
     summary.viewer_errors = list(viewer.errors)
     summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary

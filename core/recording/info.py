@@ -1,0 +1,230 @@
+"""What a recording is, parsed once: :class:`RecordingInfo`.
+
+Every command that reads a recording (``process``, ``view``, ``tdc``, ``record --process``)
+takes these facts from one :class:`RecordingInfo`, built from a file
+(:meth:`RecordingInfo.from_recording`, :func:`read_info`) or handed over by a live source
+(:meth:`RecordingInfo.from_metadata`): its :class:`RecordingKind` (declared by the source
+that wrote it in ``metadata["source"]["kind"]``), its channels, its engine
+(:class:`~crankpress.engine_description.EngineDescription`, with its
+:class:`~crankpress.engine_description.EngineSource`), its test point and provenance.
+"""
+
+from __future__ import annotations
+
+import enum
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..engine_description import DEFAULT_ORIGIN, EngineDescription, EngineSource
+
+__all__ = ["RecordingKind", "RecordingInfo", "read_info", "analog_channel_names", "CYLINDER_CHANNEL",
+           "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX"]
+
+#: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
+CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
+#: The manifold pressure channel (absolute bar), needed by two-BDC pegging only.
+MANIFOLD_CHANNEL = "p_man"
+#: The raw analogue topic.
+ADC_TOPIC = "/raw/adc"
+#: The raw encoder topics (1 ppr index, N ppr track).
+ENCODER_TOPICS = ("/raw/encoder/rev", "/raw/encoder/deg")
+#: Prefix of the raw tooth-wheel topics (``/raw/teeth/<wheel>``).
+TOOTH_PREFIX = "/raw/teeth/"
+_ENCODER_PREFIX = "/raw/encoder/"
+
+
+class RecordingKind(enum.Enum):
+    """What a raw recording's crank signal is (``metadata["source"]["kind"]``)."""
+
+    ENCODER = "encoder"  #: a test-bed encoder's counters (1 ppr index + N ppr track)
+    TOOTH_WHEEL = "tooth_wheel"  #: a production tooth wheel's edge times
+    SAMPLED_WHEEL = "sampled_wheel"  #: a tooth-wheel pickup signal sampled by an ADC (its edges found on import)
+    CAN_FRAMES = "can_frames"  #: a tooth wheel's times sent by an ECU over CAN
+
+    @property
+    def chain(self) -> str:
+        """The configuration of the processing chain for this kind (``"encoder"`` or ``"teeth"``)."""
+        return "encoder" if self is RecordingKind.ENCODER else "teeth"
+
+
+#: Sources that wrote sampled tooth-wheel pickups before recordings declared their kind.
+_LEGACY_SAMPLED_WHEEL_SOURCES = ("tdms", "csv")
+
+
+def _legacy_kind(topics, source_name) -> RecordingKind | None:
+    """The kind of a recording that does not declare it (written before the declaration):
+    raw encoder topics -> encoder; else a tooth topic -> a sampled wheel from the TDMS / CSV
+    importers, a tooth wheel otherwise; None without raw crank topics."""
+    if any(t.startswith(_ENCODER_PREFIX) for t in topics):
+        return RecordingKind.ENCODER
+    if any(t.startswith(TOOTH_PREFIX) for t in topics):
+        return (RecordingKind.SAMPLED_WHEEL if source_name in _LEGACY_SAMPLED_WHEEL_SOURCES
+                else RecordingKind.TOOTH_WHEEL)
+    return None
+
+
+def analog_channel_names(metadata: dict):
+    """Analogue channel names (roles) of a recording's ``sensors.adc`` metadata, or None.
+
+    Takes the simulator's / recorder's form (``{"channels": [{"name": ...}, ...]}``) and
+    the importers' (``{role: {...}, ...}``).
+    """
+    sensors = metadata.get("sensors", {})
+    adc = sensors.get("adc") if isinstance(sensors, dict) else None
+    if not isinstance(adc, dict):
+        return None
+    chans = adc.get("channels")
+    if isinstance(chans, list):
+        return [c["name"] for c in chans if isinstance(c, dict) and "name" in c]
+    names = [k for k in adc if CYLINDER_CHANNEL.match(k) or k == MANIFOLD_CHANNEL]
+    return names or None
+
+
+def _recorded_engine(metadata: dict) -> tuple[EngineDescription, str]:
+    """The engine a recording's metadata describes and the provenance note saying where it
+    came from; the built-in defaults when it has none (or a derived file was processed
+    with them)."""
+    prov = metadata.get("provenance", {}) if isinstance(metadata.get("provenance"), dict) else {}
+    prior = prov.get("engine")
+    section = metadata.get("engine")
+    if not isinstance(section, dict):
+        return EngineDescription(), DEFAULT_ORIGIN
+    note = prior if isinstance(prior, str) else "the recording's metadata"
+    legacy_default = "source" not in section and isinstance(prior, str) and prior.startswith(DEFAULT_ORIGIN)
+    if legacy_default or section.get("source") == EngineSource.DEFAULT.value:
+        return EngineDescription.from_metadata(section, origin=DEFAULT_ORIGIN, source=EngineSource.DEFAULT), \
+            DEFAULT_ORIGIN
+    return EngineDescription.from_metadata(section, origin=note), note
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """The facts of one recording that configure its processing, parsed once.
+
+    Attributes
+    ----------
+    kind : RecordingKind or None
+        Its crank signal (declared by its source; older files: from its topics); None for a
+        recording without raw crank topics (e.g. a derived one).
+    topics : tuple of str
+        Its topics (empty for a live source).
+    analog_channels : tuple of str or None
+        Analogue channel names (the first raw ADC block's, else ``sensors.adc``'s).
+    tooth_topics : tuple of str
+        Its ``/raw/teeth/<wheel>`` topics.
+    has_adc : bool
+        Whether it has analogue data (a live source: whether it declares channels).
+    engine : EngineDescription
+        The engine it describes (:attr:`EngineDescription.source` says whether that is the
+        built-in default).
+    engine_note : str
+        Where the engine came from, for the provenance of what is derived from it.
+    test_point : dict
+    provenance : dict
+    metadata : dict
+        Every metadata section as stored (for the derived file's copy and the counters' origin).
+    path : Path or None
+        The file (None for a live source).
+    """
+
+    kind: RecordingKind | None
+    engine: EngineDescription
+    engine_note: str
+    topics: tuple = ()
+    analog_channels: tuple | None = None
+    tooth_topics: tuple = ()
+    has_adc: bool = False
+    test_point: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def name(self) -> str:
+        """The file name, or ``"the live recording"``."""
+        return str(self.path) if self.path is not None else "the live recording"
+
+    @property
+    def chain(self) -> str:
+        """The chain's configuration (``"encoder"`` or ``"teeth"``, :attr:`RecordingKind.chain`).
+
+        Raises
+        ------
+        ValueError
+            The recording has no raw crank topics (message names the file).
+        """
+        if self.kind is None:
+            raise ValueError(f"{self.name}: no raw encoder topics (/raw/encoder/...) nor tooth topics "
+                             "(/raw/teeth/...); is it a raw recording?")
+        return self.kind.chain
+
+    @property
+    def sampled_wheel(self) -> bool:
+        """Whether the crank signal is a sampled tooth-wheel pickup."""
+        return self.kind is RecordingKind.SAMPLED_WHEEL
+
+    @property
+    def source_name(self) -> str | None:
+        """The registry name of the source that wrote it (``metadata["source"]["name"]``)."""
+        src = self.metadata.get("source")
+        return src.get("name") if isinstance(src, dict) else None
+
+    @classmethod
+    def from_metadata(cls, metadata: dict, topics=(), *, analog_channels=None, path=None) -> RecordingInfo:
+        """From metadata sections (a live source's, or a file's) and the topics (a file's).
+
+        Raises
+        ------
+        ValueError
+            An undeclared kind name in ``metadata["source"]["kind"]``.
+        """
+        metadata = dict(metadata or {})
+        topics = tuple(topics)
+        src = metadata.get("source") if isinstance(metadata.get("source"), dict) else {}
+        declared = src.get("kind")
+        where = str(path) if path is not None else "the live recording"
+        if declared is not None:
+            try:
+                kind = RecordingKind(declared)
+            except ValueError:
+                raise ValueError(f"{where}: metadata source.kind = {declared!r}; valid: "
+                                 f"{', '.join(k.value for k in RecordingKind)}") from None
+        else:
+            kind = _legacy_kind(topics, src.get("name"))
+        channels = analog_channels if analog_channels is not None else analog_channel_names(metadata)
+        engine, note = _recorded_engine(metadata)
+        tp = metadata.get("test_point")
+        prov = metadata.get("provenance")
+        return cls(kind=kind, engine=engine, engine_note=note, topics=topics,
+                   analog_channels=None if channels is None else tuple(channels),
+                   tooth_topics=tuple(t for t in topics if t.startswith(TOOTH_PREFIX)),
+                   has_adc=ADC_TOPIC in topics if topics else bool(channels),
+                   test_point=dict(tp) if isinstance(tp, dict) else {},
+                   provenance=dict(prov) if isinstance(prov, dict) else {}, metadata=metadata,
+                   path=None if path is None else Path(path))
+
+    @classmethod
+    def from_recording(cls, rec) -> RecordingInfo:
+        """From an open recording (:func:`~crankpress.recording.reader.open_recording`)."""
+        topics = [t.topic for t in rec.topics()]
+        channels = None
+        if ADC_TOPIC in topics:
+            for _, _, b in rec.iter_messages([ADC_TOPIC]):
+                channels = [ch.name for ch in b.channels]
+                break
+        return cls.from_metadata(rec.metadata, topics, analog_channels=channels, path=getattr(rec, "path", None))
+
+
+def read_info(path) -> RecordingInfo:
+    """:class:`RecordingInfo` of the recording file ``path``."""
+    from .reader import open_recording
+
+    info = RecordingInfo.from_recording(open_recording(path))
+    return info if info.path is not None else _with_path(info, path)
+
+
+def _with_path(info: RecordingInfo, path) -> RecordingInfo:
+    from dataclasses import replace
+
+    return replace(info, path=Path(path))
