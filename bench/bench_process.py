@@ -33,6 +33,7 @@ from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
 from crankpress.process.offline import COALESCE_S
 from crankpress.recording.blocks import CounterBlock
+from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 
 RAW_TOPICS = ["/raw/adc", "/raw/encoder/rev", "/raw/encoder/deg"]
@@ -116,7 +117,7 @@ def main() -> None:
         path = Path(tmp) / "nominal.mcap"
         record(bed, path, progress=False)
         rec = open_recording(path)
-        cfg = P.PipelineConfig.from_metadata(rec.metadata, calibration=cal)
+        cfg = P.PipelineConfig.for_recording(RecordingInfo.from_metadata(rec.metadata), calibration=cal)
         size_mb = path.stat().st_size / 1e6
 
         # warm-up (numba compilation / cache load, file cache); (a) and (b) then run as in

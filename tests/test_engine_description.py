@@ -25,6 +25,7 @@ from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.metrics import imep_bar
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
 
 #: A different engine from the simulator's default (999 cc three-cylinder, 71.9 x 82 mm).
 ENGINE = {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5}
@@ -123,7 +124,7 @@ def test_precedence_file_over_metadata_over_defaults():
     # a derived file processed with the defaults still has no description
     derived = {"engine": EngineDescription().to_metadata(), "provenance": {"engine": DEFAULT_ORIGIN}}
     assert resolve_engine(derived)[0].is_default
-    cfg = PipelineConfig.from_metadata(meta)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(meta), kind="encoder")
     assert (cfg.geometry.bore_m, cfg.tdc_offset_deg) == (0.0719, 1.1)
 
 
@@ -131,7 +132,7 @@ def test_corrected_firing_tdcs_fold_cylinder_1_into_the_frame():
     d = EngineDescription(tdc_offset_deg=1.0, cylinder_tdc_offset_deg=(0.25, 0.5, -0.25))
     assert d.index_angle_deg == 0.75
     assert d.corrected_geometry().firing_tdc_deg == (0.0, 240.25, 479.5)
-    cfg = PipelineConfig.from_engine(d)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata({}), engine=d, kind="encoder")
     assert (cfg.index_angle_deg, cfg.firing_tdc_deg) == (0.75, (0.0, 240.25, 479.5))
 
 
@@ -153,7 +154,8 @@ def _process(blocks, metadata, **engine_changes):
     te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
     cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
     desc = dataclasses.replace(EngineDescription.from_metadata(metadata["engine"]), **engine_changes)
-    return list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+    return list(run(blocks, PipelineConfig.for_recording(
+        RecordingInfo.from_metadata({}), engine=desc, kind="encoder", calibration=cal)))
 
 
 def _errors(out, truth, n_cyl=3):
@@ -313,7 +315,8 @@ def test_four_cylinders_firing_1_3_4_2():
                                                                                               360.0)})
     te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
     cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
-    out = list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+    out = list(run(blocks, PipelineConfig.for_recording(
+        RecordingInfo.from_metadata({}), engine=desc, kind="encoder", calibration=cal)))
     for c, (bias, pmax, imep) in _errors(out, _truth(blocks), n_cyl=4).items():
         assert abs(bias) < 0.1 and pmax < 0.002 and imep < 0.005, (c, bias, pmax, imep)
 

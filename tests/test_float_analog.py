@@ -15,6 +15,7 @@ from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.process.pressure import PressureInputError, pressure_init, pressure_step
 from crankpress.recording import codec
 from crankpress.recording.blocks import AnalogBlock, AnalogChannel
+from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 from crankpress.recording.recorder import Recorder
 
@@ -62,7 +63,7 @@ def _as_float(block, dtype):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_pressure_from_float_samples_is_bit_identical_to_int16(sim_run, dtype):
     raw = [b for _, _, b in sim_run.iter_messages() if type(b).__name__ in ("CounterBlock", "AnalogBlock")]
-    cfg = PipelineConfig.from_metadata(sim_run.metadata)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(sim_run.metadata))
     ref = list(run(coalesce(raw), cfg))
     flt = list(run(coalesce([_as_float(b, dtype) if isinstance(b, AnalogBlock) else b for b in raw]), cfg))
     metrics = [b for b in ref if type(b).__name__ == "CycleMetrics"]

@@ -22,6 +22,7 @@ from crankpress.process.offline import process_recording
 from crankpress.process.pegging import N_FIT_RANGE, _knot_fixed, _knot_polytropic
 from crankpress.process.pipeline import PipelineConfig, PressureChannelError, run
 from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 
 #: A 1.33 l four-cylinder (firing order 1-3-4-2), not the simulator's default engine.
@@ -68,7 +69,7 @@ def sim_blocks(engine_key, channels, seed, drift=0.1, cycles=12, speed_rpm=1200.
 
 
 def derived(blocks, metadata, **options):
-    cfg = PipelineConfig.from_metadata(metadata, **options)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(metadata), kind="encoder", **options)
     return list(run(blocks, cfg)), cfg
 
 
@@ -182,8 +183,9 @@ def test_cli_pegging_option_and_errors(four, tmp_path, capsys):
 
 
 def test_channel_errors_name_the_channel():
-    cfg = PipelineConfig.from_metadata({"engine": {"n_cylinders": 4, "firing_tdc_deg": [0, 540, 180, 360]}},
-                                       channels=["p_cyl1"])
+    info = RecordingInfo.from_metadata({"engine": {"n_cylinders": 4, "firing_tdc_deg": [0, 540, 180, 360]}},
+                                       analog_channels=["p_cyl1"])
+    cfg = PipelineConfig.for_recording(info, kind="encoder")
     with pytest.raises(PressureChannelError, match="p_cyl5.*4 cylinders"):
         cfg.with_channels(["p_cyl1", "p_cyl5"])
     with pytest.raises(PressureChannelError, match="no cylinder pressure channel"):

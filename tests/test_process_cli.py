@@ -11,6 +11,7 @@ from crankpress.cli import main
 from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.dataset import cycle_set, load_cycles
 from crankpress.process.pipeline import PipelineConfig, run
+from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 
 
@@ -94,7 +95,7 @@ def test_cycles_match_truth(files):
 def test_live_pipeline_equals_file_processing(files):
     rec = open_recording(files / "run.mcap")
     cal = EncoderCalibration.load(files / "enc.json")
-    cfg = PipelineConfig.from_metadata(rec.metadata, calibration=cal)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(rec.metadata), calibration=cal)
     live = cycle_set(run(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3).blocks(), cfg))
     offline = load_cycles(files / "out.mcap")
     assert np.array_equal(live.cycles, offline.cycles)

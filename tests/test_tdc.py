@@ -14,7 +14,7 @@ from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.motored import GAMMA_300K, GAMMA_SLOPE_PER_K, motored_closed_pressure_bar
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
-from crankpress.cli.tdc import set_tdc_offset
+from crankpress.engine_description import set_tdc_offset_text as set_tdc_offset
 from crankpress.recording.reader import open_recording
 
 if sys.version_info >= (3, 11):

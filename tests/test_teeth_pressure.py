@@ -24,6 +24,7 @@ from crankpress.process.interp import lagrange4
 from crankpress.process.pipeline import LivePipeline, PipelineConfig, run
 from crankpress.process.tooth_map import on_adc_time_base, origin_ticks, tooth_mark_table
 from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
 
 ENGINE = {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5}
 TIMER_HZ = 10e6
@@ -63,7 +64,8 @@ def simulated(name: str, cycles: int = 14):
 
 
 def tooth_config(bed, wheel, **kw) -> PipelineConfig:
-    return PipelineConfig.from_metadata(bed.metadata(), kind="teeth", tdc_offset_deg=wheel.first_tooth_deg, **kw)
+    return PipelineConfig.for_recording(
+        RecordingInfo.from_metadata(bed.metadata()), kind="teeth", tdc_offset_deg=wheel.first_tooth_deg, **kw)
 
 
 @functools.cache
@@ -236,7 +238,8 @@ def test_tooth_path_agrees_with_the_encoder_path_on_the_same_run():
     _, blocks, raw = simulated("60-2")
     bed = simulated("60-2")[0]
     enc = [b for b in blocks if isinstance(b, (B.CounterBlock, B.AnalogBlock))]
-    enc_out = list(run(coalesce(enc, 4.0), PipelineConfig.from_metadata(bed.metadata())))
+    enc_out = list(run(coalesce(enc, 4.0), PipelineConfig.for_recording(
+        RecordingInfo.from_metadata(bed.metadata()), kind="encoder")))
     pairs = matched(of_type(processed("60-2"), B.CycleMetrics), [
         B.TruthCycle(m.cycle, m.cylinder, m.firing_tdc_deg, m.pmax_bar, m.theta_pmax_deg, m.imep_net_bar,
                      m.imep_gross_bar, m.pmep_bar, 0.0, 0.0, 0.0, m.time_s)
@@ -266,7 +269,7 @@ def test_tooth_calibration_removes_wheel_errors_from_the_pressure_angles():
                  key=lambda b: b.time_s)
     cal = ToothCalibration(np.arange(58) * 6.0 + pattern - pattern.mean(), 60, 2, "coast_down", source="the pattern")
     nominal = tooth_config(bed, wheel)
-    learned = PipelineConfig.from_metadata(bed.metadata(), kind="teeth", calibration=cal,
+    learned = PipelineConfig.for_recording(RecordingInfo.from_metadata(bed.metadata()), kind="teeth", calibration=cal,
                                            tdc_offset_deg=wheel.first_tooth_deg + pattern.mean())
     e_nom, e_cal = (errors(matched(of_type(run(coalesce(raw, 4.0), c), B.CycleMetrics), truth_cycles(blocks)))
                     for c in (nominal, learned))
@@ -310,7 +313,7 @@ def test_unknown_tdc_offset_stays_in_the_wheel_frame_and_costs_the_angle():
     """Without the reference tooth's angle the figures are those of the wrong TDC (the
     frame is the wheel's); the angle of Pmax is off by about the offset."""
     bed, blocks, raw = simulated("60-2")
-    cfg = PipelineConfig.from_metadata(bed.metadata(), kind="teeth", tdc_offset_deg=None)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(bed.metadata()), kind="teeth", tdc_offset_deg=None)
     out = list(run(coalesce(raw, 4.0), cfg))
     kin = of_type(out, B.Kinematics)
     assert kin

@@ -13,6 +13,7 @@ from rerun.chunk import RrdReader
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
+from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 
 
@@ -43,7 +44,7 @@ def test_view_writes_raw_topics(recording, tmp_path, capsys):
 
     rec = open_recording(recording)
     raw = (b for t, _, b in rec.iter_messages() if not t.startswith("/truth"))
-    derived = pipeline.run(raw, pipeline.PipelineConfig.from_metadata(rec.metadata))
+    derived = pipeline.run(raw, pipeline.PipelineConfig.for_recording(RecordingInfo.from_metadata(rec.metadata)))
     kin = [b for b in derived if isinstance(b, Kinematics)]
     logged = [v[0] for c in RrdReader(out).stream() if c.entity_path == "/kinematics/omega_rad_s" and not c.is_static
               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
@@ -89,7 +90,8 @@ def test_raw_crank_angle_uses_the_detected_firing_tdc_not_truth(tmp_path):
     with Recorder(both, rec.metadata, {}) as out:
         for b in raw:
             out.write(b)
-        for d in pipeline.run(iter(raw), pipeline.PipelineConfig.from_metadata(rec.metadata)):
+        for d in pipeline.run(iter(raw), pipeline.PipelineConfig.for_recording(
+        RecordingInfo.from_metadata(rec.metadata))):
             out.write(d)
 
     def first_raw_angle(rrd):
@@ -136,7 +138,7 @@ def test_view_model_logs_the_reconstruction_of_the_derived_blocks(tmp_path):
     model = model.with_suffix(".json")
     rec = open_recording(raw)
     from_raw = list(pipeline.run((b for t, _, b in rec.iter_messages() if t.startswith("/raw/")),
-                                 pipeline.PipelineConfig.from_metadata(rec.metadata)))
+                                 pipeline.PipelineConfig.for_recording(RecordingInfo.from_metadata(rec.metadata))))
     from_file = [b for _, _, b in open_recording(processed).iter_messages()]
     for path, derived in ((processed, from_file), (raw, from_raw)):
         out = tmp_path / (path.stem + ".rrd")

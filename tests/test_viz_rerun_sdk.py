@@ -1,3 +1,4 @@
+
 """viz against the installed rerun-sdk (0.46): the blueprints serialise, a `.rrd` written by
 `crankpress view` reads back with the SDK's own reader, and `--viewer connect` reaches a
 real rerun server (started here on 127.0.0.1 only).
@@ -198,8 +199,11 @@ def golden_expected():
     from crankpress.process import pipeline
 
     rec = open_recording(GOLDEN)
+    from crankpress.recording.info import RecordingInfo
+
     raw = [b for t, _, b in rec.iter_messages() if not t.startswith("/truth/")]
-    derived = list(pipeline.run(iter(raw), pipeline.PipelineConfig.from_metadata(rec.metadata)))
+    derived = list(pipeline.run(iter(raw), pipeline.PipelineConfig.for_recording(
+        RecordingInfo.from_recording(rec))))
     adc = [b for b in raw if isinstance(b, B.AnalogBlock)]
     kin = [b for b in derived if isinstance(b, B.Kinematics)]
     metrics = [b for b in derived if isinstance(b, B.CycleMetrics) and b.source == "measured"]

@@ -1,0 +1,114 @@
+"""RecordingInfo and PipelineConfig.for_recording: one description of a recording, one way to
+configure the chain (issue 22). The first tests failed on main (view of a CAN log ran the
+encoder chain; record --source can --process wrote no derived topics)."""
+
+import threading
+import time
+
+import can
+import pytest
+from can_helpers import ecu
+
+from crankpress.cli import main
+from crankpress.engine_description import EngineSource
+from crankpress.process import pipeline
+from crankpress.recording.info import RecordingKind, read_info
+from crankpress.recording.reader import open_recording
+
+
+@pytest.fixture(scope="module")
+def can_log(tmp_path_factory):
+    """An imported CAN log of the simulated ECU (60-2 wheel, 24 cycles, no pressure)."""
+    d = tmp_path_factory.mktemp("canlog")
+    w = can.ASCWriter(str(d / "ecu.asc"))
+    for m in ecu(False).frames():
+        w.on_message_received(m)
+    w.stop()
+    assert main(["import", str(d / "ecu.asc"), "-o", str(d / "ecu.mcap"), "-q"]) == 0
+    return d / "ecu.mcap"
+
+
+def test_imported_can_log_declares_its_kind(can_log):
+    info = read_info(can_log)
+    assert info.kind is RecordingKind.CAN_FRAMES and info.chain == "teeth"
+    assert info.tooth_topics == ("/raw/teeth/crank",) and not info.has_adc
+    assert info.engine.is_default and info.engine.source is EngineSource.DEFAULT
+    assert info.engine.tdc_offset_deg is None  # unknown, not 0
+
+
+def test_legacy_file_kind_from_its_topics():
+    info = read_info("recordings/golden/sim_v1.mcap")
+    assert "kind" not in info.metadata["source"] and info.kind is RecordingKind.ENCODER
+
+
+def test_view_of_a_can_log_runs_the_tooth_chain(can_log, tmp_path, capsys):
+    from crankpress.cli.viewer import view_recording
+    from crankpress.viz.stream import ViewerSpec
+
+    derived = []
+    real_run = pipeline.run
+
+    def counting_run(blocks, config=None, listeners=()):
+        for d in real_run(blocks, config, listeners):
+            derived.append(d)
+            yield d
+
+    import crankpress.process.pipeline as P
+
+    P.run = counting_run
+    try:
+        summary = view_recording(can_log, ViewerSpec("save", str(tmp_path / "v.rrd")))
+    finally:
+        P.run = real_run
+    kin = [d for d in derived if type(d).__name__ == "Kinematics"]
+    assert len(kin) >= 11  # the tooth chain's kinematics (11 blocks from `process`); the encoder chain gave 0
+    assert not any("raw encoder" in n for n in summary.notes)
+
+
+def _send_later(frames, channel, delay_s=1.0):
+    def send():
+        time.sleep(delay_s)
+        tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        try:
+            for m in frames:
+                tx.send(m)
+        finally:
+            tx.shutdown()
+
+    t = threading.Thread(target=send, daemon=True)
+    t.start()
+    return t
+
+
+def test_record_can_with_process_writes_derived_topics(tmp_path):
+    out = tmp_path / "live.mcap"
+    t = _send_later(ecu(False).frames(), "i22-live")
+    rc = main(["record", "--source", "can", "--interface", "virtual", "--channel", "i22-live",
+               "--idle-timeout", "1.0", "--process", "-o", str(out), "-q"])
+    t.join()
+    assert rc == 0
+    derived = open_recording(tmp_path / "live_processed.mcap")
+    topics = {t.topic for t in derived.topics()}
+    assert "/derived/kinematics" in topics
+    assert len(list(derived.blocks("/derived/kinematics"))) >= 11
+
+
+def test_every_command_builds_the_chain_through_for_recording(can_log, tmp_path, monkeypatch):
+    calls = []
+    real = pipeline.PipelineConfig.for_recording.__func__
+
+    def counting(cls, info, **kw):
+        calls.append(info.kind)
+        return real(cls, info, **kw)
+
+    monkeypatch.setattr(pipeline.PipelineConfig, "for_recording", classmethod(counting))
+    assert main(["record", "--rpm", "1000", "--motored", "--cycles", "12", "--process",
+                 "-o", str(tmp_path / "m.mcap"), "-q"]) == 0
+    assert calls == [RecordingKind.ENCODER]
+    assert main(["process", str(tmp_path / "m.mcap"), "-o", str(tmp_path / "m_p.mcap"), "-q"]) == 0
+    assert main(["process", str(can_log), "-o", str(tmp_path / "c_p.mcap"), "-q"]) == 0
+    assert calls[1:] == [RecordingKind.ENCODER, RecordingKind.CAN_FRAMES]
+    assert main(["view", str(can_log), "-o", str(tmp_path / "c.rrd")]) == 0
+    assert calls[3:] == [RecordingKind.CAN_FRAMES]
+    main(["tdc", str(tmp_path / "m.mcap")])  # a short run: the answer does not matter here
+    assert calls[4:] == [RecordingKind.ENCODER]
