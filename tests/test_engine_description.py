@@ -12,14 +12,15 @@ import pytest
 
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
-from crankpress.engine import (
+from crankpress.cli.engine import resolve_for
+from crankpress.engine import EngineGeometry
+from crankpress.engine_description import (
     DEFAULT_ORIGIN,
     EngineDescription,
     EngineFileError,
-    EngineGeometry,
+    EngineSource,
     firing_order_to_tdc_deg,
     load_engine,
-    resolve_engine,
 )
 from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.metrics import imep_bar
@@ -112,7 +113,11 @@ def test_unreadable_files_are_named(tmp_path):
 
 
 def test_precedence_file_over_metadata_over_defaults():
-    meta = {"engine": EngineDescription(EngineGeometry(**ENGINE), 1.1).to_metadata()}
+    meta = {"engine": EngineDescription(EngineGeometry(**ENGINE), 1.1, source=EngineSource.RECORDING).to_metadata()}
+
+    def resolve_engine(md, override=None):
+        return resolve_for(md, override, warn=False)
+
     desc, note = resolve_engine({})
     assert desc.is_default and note == DEFAULT_ORIGIN
     desc, note = resolve_engine(meta)
@@ -250,7 +255,7 @@ def test_docs_example_loads_and_every_key_is_documented(tmp_path):
     import re
     from pathlib import Path
 
-    from crankpress import engine as E
+    from crankpress import engine_description as E
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "engine.md").read_text()
     example = re.search(r"## The file\n\n```toml\n(.*?)```", doc, re.S).group(1)

@@ -192,6 +192,8 @@ class RecordingInfo:
                                  f"{', '.join(k.value for k in RecordingKind)}") from None
         else:
             kind = _legacy_kind(topics, src.get("name"))
+        if topics and _legacy_kind(topics, None) is None:  # a file without raw crank topics (e.g. derived)
+            kind = None
         channels = analog_channels if analog_channels is not None else analog_channel_names(metadata)
         engine, note = _recorded_engine(metadata)
         tp = metadata.get("test_point")
