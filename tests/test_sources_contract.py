@@ -299,7 +299,12 @@ def check_contract(cls, c: Case, tmp_path) -> list:
     assert isinstance(meta, dict) and set(meta) == set(cls.metadata_sections)
     assert json.loads(json.dumps(meta, allow_nan=False)) == meta
     rec = open_recording(out)
-    assert rec.metadata["source"] == {"name": cls.name}
+    src_md = rec.metadata["source"]
+    assert src_md["name"] == cls.name and set(src_md) <= {"name", "kind"}
+    if "kind" in src_md:  # the declared kind, which RecordingInfo reads
+        from crankpress.recording.info import RecordingKind
+
+        assert RecordingKind(src_md["kind"]).chain in ("encoder", "teeth")
     assert sum(t.count for t in rec.topics()) == len(blocks)
     if c.check is not None:
         c.check(blocks)
