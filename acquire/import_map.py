@@ -120,6 +120,9 @@ class MappedFileSource(Source):
                dest="mapping"),
         Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
     )
+    #: The tooth wheels of the test beds these files come from (sampled pickups and their edge
+    #: lists alike) have an unreliable edge at the tooth before the gap.
+    skip_tooth_beside_gap = True
 
     def recording_kind(self):
         """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth

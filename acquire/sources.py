@@ -106,6 +106,11 @@ class Source:
     #: What the recording's crank signal is (a :class:`~crankpress.recording.info.RecordingKind`;
     #: None: no crank signal). A source whose kind depends on its options overrides :meth:`recording_kind`.
     kind = None
+    #: Whether the edge of the tooth before the gap of its tooth wheel is unreliable (a pickup's
+    #: signal sagging beside the gap), so processing leaves that tooth out of the angle map
+    #: (:attr:`~crankpress.process.pipeline.PipelineConfig.skip_tooth_beside_gap`). Declared
+    #: in ``metadata["source"]`` of a tooth-wheel recording.
+    skip_tooth_beside_gap: bool = False
 
     @classmethod
     def from_options(cls, *path, **options) -> Source:
@@ -130,11 +135,15 @@ class Source:
         return self.kind
 
     def recording_metadata(self) -> dict:
-        """Every metadata section a recording of this source stores: ``source`` (its ``name``
-        and declared ``kind``, which :class:`~crankpress.recording.info.RecordingInfo` reads)
-        and :meth:`metadata`."""
+        """Every metadata section a recording of this source stores: ``source`` (its ``name``,
+        declared ``kind`` and, for a tooth wheel, ``skip_tooth_beside_gap``, which
+        :class:`~crankpress.recording.info.RecordingInfo` reads) and :meth:`metadata`."""
         kind = self.recording_kind()
-        head = {"name": self.name, **({"kind": kind.value} if kind is not None else {})}
+        head = {"name": self.name}
+        if kind is not None:
+            head["kind"] = kind.value
+            if kind.chain == "teeth":
+                head["skip_tooth_beside_gap"] = bool(self.skip_tooth_beside_gap)
         return {"source": head, **self.metadata()}
 
     def attachments(self) -> list:

@@ -146,7 +146,8 @@ class PipelineConfig:
         TDC offsets, the ``[pegging]`` table unless ``pegging_method`` is given other than
         "auto"), the counters' origin, and the pressure channels (:meth:`with_channels`). The
         tooth path processes pressure when the recording has ADC data and leaves the tooth
-        beside the gap out of the angle map on a sampled wheel.
+        beside the gap out of the angle map when the recording's source declares its edge
+        unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`).
 
         Parameters
         ----------
@@ -177,7 +178,7 @@ class PipelineConfig:
                   "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
-            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.sampled_wheel)
+            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
         fields.update(overrides)
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:

@@ -112,3 +112,40 @@ def test_every_command_builds_the_chain_through_for_recording(can_log, tmp_path,
     assert calls[3:] == [RecordingKind.CAN_FRAMES]
     main(["tdc", str(tmp_path / "m.mcap")])  # a short run: the answer does not matter here
     assert calls[4:] == [RecordingKind.ENCODER]
+
+
+def _edge_list_import(tmp_path):
+    """A logic analyser's edge list of a 60-2 wheel at 2400 rpm (20 revolutions), imported."""
+    import numpy as np
+
+    k = np.arange(60 * 20)
+    t = 1e-3 + k[(k % 60) < 58] * (60.0 / 2400 / 60)
+    rows = "".join(f"{a:.9f},1\n{a + 2e-5:.9f},0\n" for a in t)
+    (tmp_path / "crank.csv").write_text("t,ch\n0.0,0\n" + rows)
+    (tmp_path / "m.toml").write_text('[csv]\ntime_column = "t"\n[edges.crank]\ncolumn = "ch"\nteeth = 60\n'
+                                     'missing = 2\n')
+    out = tmp_path / "crank.mcap"
+    assert main(["import", str(tmp_path / "crank.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(out),
+                 "-q"]) == 0
+    return out
+
+
+def test_edge_list_import_declares_the_tooth_beside_the_gap_unreliable(tmp_path):
+    info = read_info(_edge_list_import(tmp_path))
+    assert info.metadata["source"] == {"name": "csv", "kind": "tooth_wheel", "skip_tooth_beside_gap": True}
+    assert info.kind is RecordingKind.TOOTH_WHEEL and info.skip_tooth_beside_gap
+    assert pipeline.PipelineConfig.for_recording(info).skip_tooth_beside_gap
+
+
+def test_the_tooth_beside_the_gap_of_older_files_by_the_old_rule(can_log):
+    from crankpress.recording.info import RecordingInfo
+
+    topics = ("/raw/teeth/crank",)
+    for name, skip in (("csv", True), ("tdms", True), ("can-log", False), (None, False)):
+        info = RecordingInfo.from_metadata({"source": {"name": name}}, topics)
+        assert info.skip_tooth_beside_gap is skip, name
+    # a declaration wins over the old rule; the CAN importer declares its wheel reliable
+    declared = {"source": {"name": "csv", "kind": "tooth_wheel", "skip_tooth_beside_gap": False}}
+    assert not RecordingInfo.from_metadata(declared, topics).skip_tooth_beside_gap
+    info = read_info(can_log)
+    assert info.metadata["source"]["skip_tooth_beside_gap"] is False and not info.skip_tooth_beside_gap

@@ -300,11 +300,13 @@ def check_contract(cls, c: Case, tmp_path) -> list:
     assert json.loads(json.dumps(meta, allow_nan=False)) == meta
     rec = open_recording(out)
     src_md = rec.metadata["source"]
-    assert src_md["name"] == cls.name and set(src_md) <= {"name", "kind"}
-    if "kind" in src_md:  # the declared kind, which RecordingInfo reads
+    assert src_md["name"] == cls.name and set(src_md) <= {"name", "kind", "skip_tooth_beside_gap"}
+    if "kind" in src_md:  # the declared kind (and a tooth wheel's gap tooth), which RecordingInfo reads
         from crankpress.recording.info import RecordingKind
 
-        assert RecordingKind(src_md["kind"]).chain in ("encoder", "teeth")
+        teeth = RecordingKind(src_md["kind"]).chain == "teeth"
+        assert ("skip_tooth_beside_gap" in src_md) is teeth
+        assert src_md.get("skip_tooth_beside_gap", cls.skip_tooth_beside_gap) is cls.skip_tooth_beside_gap
     assert sum(t.count for t in rec.topics()) == len(blocks)
     if c.check is not None:
         c.check(blocks)

@@ -48,20 +48,21 @@ class RecordingKind(enum.Enum):
         return "encoder" if self is RecordingKind.ENCODER else "teeth"
 
 
-#: Sources that wrote sampled tooth-wheel pickups before recordings declared their kind.
-_LEGACY_SAMPLED_WHEEL_SOURCES = ("tdms", "csv")
+#: Sources whose recordings did not declare their kind and wheel yet: the TDMS / CSV importers.
+_LEGACY_MAPPED_FILE_SOURCES = ("tdms", "csv")
 
 
-def _legacy_kind(topics, source_name) -> RecordingKind | None:
-    """The kind of a recording that does not declare it (written before the declaration):
-    raw encoder topics -> encoder; else a tooth topic -> a sampled wheel from the TDMS / CSV
-    importers, a tooth wheel otherwise; None without raw crank topics."""
+def _legacy_declarations(topics, source_name) -> tuple[RecordingKind | None, bool]:
+    """What a recording written before its source declared it implies (the old rule, here only):
+    its kind (raw encoder topics -> encoder; else a tooth topic -> a sampled wheel from the
+    TDMS / CSV importers, a tooth wheel otherwise; None without raw crank topics) and whether
+    the tooth beside the gap is left out (every tooth wheel of the TDMS / CSV importers)."""
+    mapped = source_name in _LEGACY_MAPPED_FILE_SOURCES
     if any(t.startswith(_ENCODER_PREFIX) for t in topics):
-        return RecordingKind.ENCODER
+        return RecordingKind.ENCODER, mapped
     if any(t.startswith(TOOTH_PREFIX) for t in topics):
-        return (RecordingKind.SAMPLED_WHEEL if source_name in _LEGACY_SAMPLED_WHEEL_SOURCES
-                else RecordingKind.TOOTH_WHEEL)
-    return None
+        return (RecordingKind.SAMPLED_WHEEL if mapped else RecordingKind.TOOTH_WHEEL), mapped
+    return None, mapped
 
 
 def analog_channel_names(metadata: dict):
@@ -113,6 +114,10 @@ class RecordingInfo:
         Analogue channel names (the first raw ADC block's, else ``sensors.adc``'s).
     tooth_topics : tuple of str
         Its ``/raw/teeth/<wheel>`` topics.
+    skip_tooth_beside_gap : bool
+        Whether its source declares the edge of the tooth before the gap unreliable
+        (``metadata["source"]["skip_tooth_beside_gap"]``; older files: every tooth wheel
+        imported from TDMS / CSV), so the tooth path leaves that tooth out of the angle map.
     has_adc : bool
         Whether it has analogue data (a live source: whether it declares channels).
     engine : EngineDescription
@@ -135,6 +140,7 @@ class RecordingInfo:
     analog_channels: tuple | None = None
     tooth_topics: tuple = ()
     has_adc: bool = False
+    skip_tooth_beside_gap: bool = False
     test_point: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
@@ -183,6 +189,8 @@ class RecordingInfo:
         topics = tuple(topics)
         src = metadata.get("source") if isinstance(metadata.get("source"), dict) else {}
         declared = src.get("kind")
+        legacy_kind, legacy_skip = _legacy_declarations(topics, src.get("name"))
+        skip = src.get("skip_tooth_beside_gap", legacy_skip)
         where = str(path) if path is not None else "the live recording"
         if declared is not None:
             try:
@@ -191,14 +199,14 @@ class RecordingInfo:
                 raise ValueError(f"{where}: metadata source.kind = {declared!r}; valid: "
                                  f"{', '.join(k.value for k in RecordingKind)}") from None
         else:
-            kind = _legacy_kind(topics, src.get("name"))
-        if topics and _legacy_kind(topics, None) is None:  # a file without raw crank topics (e.g. derived)
+            kind = legacy_kind
+        if topics and _legacy_declarations(topics, None)[0] is None:  # a file without raw crank topics (e.g. derived)
             kind = None
         channels = analog_channels if analog_channels is not None else analog_channel_names(metadata)
         engine, note = _recorded_engine(metadata)
         tp = metadata.get("test_point")
         prov = metadata.get("provenance")
-        return cls(kind=kind, engine=engine, engine_note=note, topics=topics,
+        return cls(kind=kind, engine=engine, engine_note=note, topics=topics, skip_tooth_beside_gap=bool(skip),
                    analog_channels=None if channels is None else tuple(channels),
                    tooth_topics=tuple(t for t in topics if t.startswith(TOOTH_PREFIX)),
                    has_adc=ADC_TOPIC in topics if topics else bool(channels),
