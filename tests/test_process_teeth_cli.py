@@ -32,11 +32,12 @@ def test_can_log_processes_to_tooth_kinematics(tmp_path, capsys):
 def _check_tooth_chain_equals_file(raw_path, kin_file):
     """The tooth configuration of the one chain, pulled (`run`) and pushed (`LivePipeline`),
     in the raw 0.1 s blocks, gives the file's Kinematics bit for bit (wheel frame)."""
-    from crankpress.process.pipeline import LivePipeline, PipelineConfig, recording_kind, run
+    from crankpress.process.pipeline import LivePipeline, PipelineConfig, run
     from crankpress.recording.blocks import Kinematics
+    from crankpress.recording.info import RecordingInfo
 
     raw = open_recording(raw_path)
-    assert recording_kind(t.topic for t in raw.topics()) == "teeth"
+    assert RecordingInfo.from_recording(raw).chain == "teeth"
     blocks = [b for _, _, b in raw.iter_messages([t.topic for t in raw.topics() if t.topic.startswith("/raw/teeth/")])]
     pulled = [d for d in run(blocks, PipelineConfig(kind="teeth")) if isinstance(d, Kinematics)]
     pushed = []
