@@ -169,7 +169,12 @@ class EngineDescription:
         Where the description came from, for messages (a file name, a mapping, a recording).
     source : EngineSource
         Which kind of place that is (not compared: two equal engines from different places
-        are equal).
+        are equal). One source for every value: a recording's engine is resolved all or
+        nothing (an ``--engine`` file, else the recording's ``engine`` section, which an
+        import mapping's ``[engine]`` table became, else the built-in defaults), never merged
+        key by key from several places. The keys a file or section leaves out are the format's
+        defaults (those of ``crankpress engine-config``), except ``tdc_offset_deg``, which is
+        then not known.
     """
 
     geometry: EngineGeometry = field(default_factory=EngineGeometry)

@@ -43,6 +43,7 @@ class ProcessSummary:
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
+    engine: str = ""  # the engine used and its one source (describe_engine)
 
     def add(self, d) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
@@ -138,7 +139,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     source_metadata = {**info.metadata, "engine": desc.to_metadata()}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
-    summary = ProcessSummary(path=dst, data_s=total)
+    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
@@ -164,6 +165,15 @@ def engine_provenance(info: RecordingInfo, engine=None) -> str:
         return info.engine_note
     return f"--engine {Path(engine.origin).name}" + ("" if info.engine.is_default else
                                                       " (overrides the recording's metadata)")
+
+
+def describe_engine(desc, note: str) -> str:
+    """One line on an engine description and its one source (every value comes from it):
+    ``engine: 79.0 x 76.5 mm, ..., TDC offset not known (built-in default: ...)``."""
+    from ..engine_description import EngineSource
+
+    where = note if desc.source is EngineSource.DEFAULT else f"{desc.source.value}: {note}"
+    return f"engine: {desc.summary()} ({where})"
 
 
 def describe_pressure(pressure: dict) -> str:
@@ -211,6 +221,8 @@ def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
     lines = [f"wrote {s.path}",
              f"  {s.data_s:.1f} s of data in {s.wall_s:.1f} s ({s.data_s / max(s.wall_s, 1e-9):.0f}x real time)"]
+    if s.engine:
+        lines.append("  " + s.engine)
     for name, count in sorted(s.counts.items()):
         lines.append(f"  {name:<18} {count:>7}")
     if s.pressure:

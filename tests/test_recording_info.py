@@ -149,3 +149,19 @@ def test_the_tooth_beside_the_gap_of_older_files_by_the_old_rule(can_log):
     assert not RecordingInfo.from_metadata(declared, topics).skip_tooth_beside_gap
     info = read_info(can_log)
     assert info.metadata["source"]["skip_tooth_beside_gap"] is False and not info.skip_tooth_beside_gap
+
+
+def test_info_and_process_print_the_engine_with_its_one_source(tmp_path, capsys):
+    rec = _edge_list_import(tmp_path)
+    assert main(["info", str(rec)]) == 0
+    out = capsys.readouterr().out
+    assert "kind: tooth_wheel (the tooth before the gap left out)" in out
+    assert "engine: 79.0 x 76.5 mm, conrod 135.0 mm, 3 cylinders, CR 10, TDC offset not known (built-in defaults" in out
+    (tmp_path / "e.toml").write_text("[engine]\nbore_mm = 84.0\nstroke_mm = 90.0\ncylinders = 1\n"
+                                     "tdc_offset_deg = 83.0\n")
+    assert main(["process", str(rec), "--engine", str(tmp_path / "e.toml"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert ("engine: 84.0 x 90.0 mm, conrod 135.0 mm, 1 cylinders, CR 10, TDC offset 83 deg "
+            "(engine file: --engine e.toml)") in out
+    assert main(["info", str(tmp_path / "p.mcap")]) == 0
+    assert "TDC offset 83 deg (engine file: --engine e.toml)" in capsys.readouterr().out

@@ -496,6 +496,14 @@ def run_info(args) -> int:
             tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+    from ..process.offline import describe_engine
+    from ..recording.info import RecordingInfo
+
+    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
+    if rinfo.kind is not None:
+        print(f"kind: {rinfo.kind.value}" + (" (the tooth before the gap left out)"
+                                              if rinfo.chain == "teeth" and rinfo.skip_tooth_beside_gap else ""))
+    print(describe_engine(rinfo.engine, rinfo.engine_note))
     stop = rec.metadata.get("interrupted")
     if isinstance(stop, dict) and stop.get("interrupted"):
         cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
