@@ -226,15 +226,18 @@ class EngineDescription:
                 f"CR {g.compression_ratio:g}, TDC offset {offset}")
 
     # ---- metadata ------------------------------------------------------------------------
-    def to_metadata(self) -> dict:
-        """The ``engine`` section of recording metadata (SI units, deg; ``tdc_offset_deg`` only
-        when known, ``source`` = the :class:`EngineSource` value)."""
+    def to_metadata(self, *, with_source: bool = False) -> dict:
+        """The engine as plain data (SI units, deg; ``tdc_offset_deg`` only when known): what
+        the engine is, e.g. a model's validity range, equal for equal engines. With
+        ``with_source``, the ``engine`` section of a recording's metadata: also ``source``,
+        the :class:`EngineSource` value, which :meth:`from_metadata` reads back."""
         md = self.geometry.to_dict()
         md.update(crankcase_pressure_bar=self.crankcase_pressure_bar)
         if self.tdc_offset_deg is not None:
             md["tdc_offset_deg"] = self.tdc_offset_deg
-        md.update(cylinder_tdc_offset_deg=list(self.cylinder_tdc_offset_deg), name=self.name,
-                  source=self.source.value)
+        md.update(cylinder_tdc_offset_deg=list(self.cylinder_tdc_offset_deg), name=self.name)
+        if with_source:
+            md["source"] = self.source.value
         return md
 
     @classmethod

@@ -103,7 +103,8 @@ class CycleSet:
         """The same cycles described by another engine (e.g. an ``--engine`` file): its
         ``engine`` metadata replaced and ``note`` as the provenance of the engine."""
         prov = {**self.metadata.get("provenance", {}), "engine": note}
-        return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(), "provenance": prov},
+        return replace(self, metadata={**self.metadata, "engine": engine.to_metadata(with_source=True),
+                                                       "provenance": prov},
                        engine=engine)
 
     def firing_local_deg(self) -> np.ndarray:

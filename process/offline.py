@@ -11,7 +11,7 @@ topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -136,7 +136,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
                                           pegging_method=pegging_method, **pipeline_options)
     desc = engine if engine is not None else info.engine
     note = engine_note or engine_provenance(info, engine)
-    source_metadata = {**info.metadata, "engine": desc.to_metadata()}
+    source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note))
@@ -156,6 +156,15 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
         bar.close()
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def engine_as_processed(desc, config: PipelineConfig) -> dict:
+    """The ``engine`` section of a derived recording: the engine as the chain used it. The
+    encoder path takes a TDC offset that is not known as 0 (its angles count from the index),
+    so its derived file says 0; the tooth path keeps it not known (the wheel frame)."""
+    if desc.tdc_offset_deg is None and config.kind == "encoder":
+        desc = replace(desc, tdc_offset_deg=0.0)
+    return desc.to_metadata(with_source=True)
 
 
 def engine_provenance(info: RecordingInfo, engine=None) -> str:

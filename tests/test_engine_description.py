@@ -351,3 +351,22 @@ def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
     at_tdc = np.isclose(local, 0.0)
     assert at_tdc.sum() == 2 * n_cyl  # every firing TDC of the two cycles lies on the 0.5-deg grid
     assert np.allclose(u[..., 1][at_tdc], 1.0)
+
+
+def test_engine_as_processed_and_the_plain_engine():
+    """A recording's section carries the source; the plain engine (a model's validity range,
+    comparisons between recordings) does not, so equal engines from different places are equal.
+    The encoder path stores an unknown offset as the 0 it used; the tooth path keeps it unknown."""
+    from crankpress.process.offline import engine_as_processed
+
+    a = EngineDescription(EngineGeometry(**ENGINE), source=EngineSource.MAPPING)
+    b = EngineDescription(EngineGeometry(**ENGINE), source=EngineSource.ENGINE_FILE)
+    assert a.to_metadata() == b.to_metadata() and "source" not in a.to_metadata()
+    assert "tdc_offset_deg" not in a.to_metadata()
+    assert a.to_metadata(with_source=True)["source"] == "mapping"
+    assert EngineDescription.from_metadata(a.to_metadata(with_source=True)).source is EngineSource.MAPPING
+    enc = engine_as_processed(a, PipelineConfig(kind="encoder"))
+    teeth = engine_as_processed(a, PipelineConfig(kind="teeth"))
+    assert (enc["tdc_offset_deg"], enc["source"]) == (0.0, "mapping") and "tdc_offset_deg" not in teeth
+    known = dataclasses.replace(a, tdc_offset_deg=1.35)
+    assert engine_as_processed(known, PipelineConfig(kind="teeth"))["tdc_offset_deg"] == 1.35

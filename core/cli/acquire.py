@@ -90,7 +90,7 @@ def _engine_metadata(args, source, mapped=None) -> dict:
     desc = engine_override(args) or mapped
     extra = {}
     if desc is not None:
-        extra["engine"] = desc.to_metadata()
+        extra["engine"] = desc.to_metadata(with_source=True)
     tp = test_point_section(desc, _given(args, "rpm"), _given(args, "load"))
     if tp is not None:
         extra["test_point"] = {**source.metadata().get("test_point", {}), **tp}
@@ -162,6 +162,7 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     """The pipeline as a listener writing a derived recording beside the raw one."""
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
+    from ..process.offline import engine_as_processed
     from ..process.pipeline import LivePipeline, PipelineConfig
     from ..recording.info import RecordingInfo
     from .engine import warn_default_engine
@@ -173,7 +174,8 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     from ..recording.output import incomplete_path
 
     path = out.with_name(out.stem + "_processed.mcap")
-    derived = open_derived(path, config, source_metadata={**info.metadata, "engine": info.engine.to_metadata()},
+    derived = open_derived(path, config, source_metadata={**info.metadata,
+                                                         "engine": engine_as_processed(info.engine, config)},
                            source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
                            keep_partial_as=incomplete_path(path), provenance={"engine": info.engine_note})
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
