@@ -124,7 +124,7 @@ class MappedFileSource(Source):
     #: lists alike) have an unreliable edge at the tooth before the gap.
     skip_tooth_beside_gap = True
 
-    def recording_kind(self):
+    def recording_kind(self) -> RecordingKind | None:
         """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth
         wheel (``[edges.*]`` of kind teeth), else an encoder (its counters or sampled / edge
         tracks); None without a crank signal."""

@@ -24,6 +24,10 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..recording.info import RecordingKind
 
 #: Built-in source name -> "module:class", in the order the command line lists them.
 SOURCES = {
@@ -105,7 +109,7 @@ class Source:
     duration_s: float | None = None
     #: What the recording's crank signal is (a :class:`~crankpress.recording.info.RecordingKind`;
     #: None: no crank signal). A source whose kind depends on its options overrides :meth:`recording_kind`.
-    kind = None
+    kind: RecordingKind | None = None
     #: Whether the edge of the tooth before the gap of its tooth wheel is unreliable (a pickup's
     #: signal sagging beside the gap), so processing leaves that tooth out of the angle map
     #: (:attr:`~crankpress.process.pipeline.PipelineConfig.skip_tooth_beside_gap`). Declared
@@ -130,7 +134,7 @@ class Source:
         """JSON-able metadata sections, e.g. ``{"engine": {...}, "test_point": {...}}``."""
         return {}
 
-    def recording_kind(self):
+    def recording_kind(self) -> RecordingKind | None:
         """The :class:`~crankpress.recording.info.RecordingKind` of what this source records (or None)."""
         return self.kind
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
 from ..recording.output import check_output
@@ -56,7 +57,7 @@ class ProcessSummary:
             self.imep_net_bar.append(d.imep_net_bar)
 
 
-def raw_topics(info: RecordingInfo) -> list:
+def raw_topics(info: RecordingInfo) -> list[str]:
     """The raw topics the chain reads from a recording (its encoder or its one tooth wheel,
     and the ADC).
 
@@ -158,7 +159,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
     return summary
 
 
-def engine_as_processed(desc, config: PipelineConfig) -> dict:
+def engine_as_processed(desc: EngineDescription, config: PipelineConfig) -> dict:
     """The ``engine`` section of a derived recording: the engine as the chain used it. The
     encoder path takes a TDC offset that is not known as 0 (its angles count from the index),
     so its derived file says 0; the tooth path keeps it not known (the wheel frame)."""
@@ -167,7 +168,7 @@ def engine_as_processed(desc, config: PipelineConfig) -> dict:
     return desc.to_metadata(with_source=True)
 
 
-def engine_provenance(info: RecordingInfo, engine=None) -> str:
+def engine_provenance(info: RecordingInfo, engine: EngineDescription | None = None) -> str:
     """Where the engine used for ``info`` came from (the derived file's provenance ``engine``):
     ``--engine NAME`` (noting when it overrides the recording's), else the recording's note."""
     if engine is None:
@@ -176,11 +177,9 @@ def engine_provenance(info: RecordingInfo, engine=None) -> str:
                                                       " (overrides the recording's metadata)")
 
 
-def describe_engine(desc, note: str) -> str:
+def describe_engine(desc: EngineDescription, note: str) -> str:
     """One line on an engine description and its one source (every value comes from it):
     ``engine: 79.0 x 76.5 mm, ..., TDC offset not known (built-in default: ...)``."""
-    from ..engine_description import EngineSource
-
     where = note if desc.source is EngineSource.DEFAULT else f"{desc.source.value}: {note}"
     return f"engine: {desc.summary()} ({where})"
 

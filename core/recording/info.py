@@ -13,10 +13,15 @@ from __future__ import annotations
 
 import enum
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..engine_description import DEFAULT_ORIGIN, EngineDescription, EngineSource
+
+if TYPE_CHECKING:
+    from .reader import Recording
 
 __all__ = ["RecordingKind", "RecordingInfo", "read_info", "analog_channel_names", "CYLINDER_CHANNEL",
            "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX"]
@@ -52,7 +57,7 @@ class RecordingKind(enum.Enum):
 _LEGACY_MAPPED_FILE_SOURCES = ("tdms", "csv")
 
 
-def _legacy_declarations(topics, source_name) -> tuple[RecordingKind | None, bool]:
+def _legacy_declarations(topics: Iterable[str], source_name: str | None) -> tuple[RecordingKind | None, bool]:
     """What a recording written before its source declared it implies (the old rule, here only):
     its kind (raw encoder topics -> encoder; else a tooth topic -> a sampled wheel from the
     TDMS / CSV importers, a tooth wheel otherwise; None without raw crank topics) and whether
@@ -65,7 +70,7 @@ def _legacy_declarations(topics, source_name) -> tuple[RecordingKind | None, boo
     return None, mapped
 
 
-def analog_channel_names(metadata: dict):
+def analog_channel_names(metadata: dict) -> list[str] | None:
     """Analogue channel names (roles) of a recording's ``sensors.adc`` metadata, or None.
 
     Takes the simulator's / recorder's form (``{"channels": [{"name": ...}, ...]}``) and
@@ -177,7 +182,8 @@ class RecordingInfo:
         return src.get("name") if isinstance(src, dict) else None
 
     @classmethod
-    def from_metadata(cls, metadata: dict, topics=(), *, analog_channels=None, path=None) -> RecordingInfo:
+    def from_metadata(cls, metadata: dict, topics: Iterable[str] = (), *, analog_channels: Iterable[str] | None = None,
+                      path: str | Path | None = None) -> RecordingInfo:
         """From metadata sections (a live source's, or a file's) and the topics (a file's).
 
         Raises
@@ -215,7 +221,7 @@ class RecordingInfo:
                    path=None if path is None else Path(path))
 
     @classmethod
-    def from_recording(cls, rec) -> RecordingInfo:
+    def from_recording(cls, rec: Recording) -> RecordingInfo:
         """From an open recording (:func:`~crankpress.recording.reader.open_recording`)."""
         topics = [t.topic for t in rec.topics()]
         channels = None
@@ -226,7 +232,7 @@ class RecordingInfo:
         return cls.from_metadata(rec.metadata, topics, analog_channels=channels, path=getattr(rec, "path", None))
 
 
-def read_info(path) -> RecordingInfo:
+def read_info(path: str | Path) -> RecordingInfo:
     """:class:`RecordingInfo` of the recording file ``path``."""
     from .reader import open_recording
 
