@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..recording.info import RecordingKind
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
 from .can_stream import ToothStreamDecoder
@@ -77,6 +78,7 @@ class CanLogSource(Source):
     """
 
     name = "can-log"
+    kind = RecordingKind.CAN_FRAMES
     suffixes = CAN_LOG_SUFFIXES
     description = "CAN log (.blf, .asc, candump .log, .trc) of the tooth stream, read with python-can"
     options = (

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
+from ..recording.info import RecordingKind
 from .sources import Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
@@ -214,6 +215,7 @@ class NidaqmxSource(Source):
     """Live NI-DAQmx acquisition (needs the ``nidaqmx`` package and the NI driver)."""
 
     name = "nidaqmx"
+    kind = RecordingKind.ENCODER
     description = "NI-DAQmx counters and ADC, armed on the TDC trigger (needs the nidaqmx extra and the NI driver)"
     options = (
         Option("--daq-config", Path, "NI-DAQmx task configuration (TOML, docs/importing.md)"),

@@ -24,6 +24,10 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..recording.info import RecordingKind
 
 #: Built-in source name -> "module:class", in the order the command line lists them.
 SOURCES = {
@@ -103,6 +107,14 @@ class Source:
     metadata_sections: tuple[str, ...] = ()
     #: Expected duration in seconds, for progress bars (None if unknown).
     duration_s: float | None = None
+    #: What the recording's crank signal is (a :class:`~crankpress.recording.info.RecordingKind`;
+    #: None: no crank signal). A source whose kind depends on its options overrides :meth:`recording_kind`.
+    kind: RecordingKind | None = None
+    #: Whether the edge of the tooth before the gap of its tooth wheel is unreliable (a pickup's
+    #: signal sagging beside the gap), so processing leaves that tooth out of the angle map
+    #: (:attr:`~crankpress.process.pipeline.PipelineConfig.skip_tooth_beside_gap`). Declared
+    #: in ``metadata["source"]`` of a tooth-wheel recording.
+    skip_tooth_beside_gap: bool = False
 
     @classmethod
     def from_options(cls, *path, **options) -> Source:
@@ -121,6 +133,22 @@ class Source:
     def metadata(self) -> dict:
         """JSON-able metadata sections, e.g. ``{"engine": {...}, "test_point": {...}}``."""
         return {}
+
+    def recording_kind(self) -> RecordingKind | None:
+        """The :class:`~crankpress.recording.info.RecordingKind` of what this source records (or None)."""
+        return self.kind
+
+    def recording_metadata(self) -> dict:
+        """Every metadata section a recording of this source stores: ``source`` (its ``name``,
+        declared ``kind`` and, for a tooth wheel, ``skip_tooth_beside_gap``, which
+        :class:`~crankpress.recording.info.RecordingInfo` reads) and :meth:`metadata`."""
+        kind = self.recording_kind()
+        head = {"name": self.name}
+        if kind is not None:
+            head["kind"] = kind.value
+            if kind.chain == "teeth":
+                head["skip_tooth_beside_gap"] = bool(self.skip_tooth_beside_gap)
+        return {"source": head, **self.metadata()}
 
     def attachments(self) -> list:
         """``(name, media_type, bytes)`` tuples to store with the recording."""

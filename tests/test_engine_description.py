@@ -13,18 +13,20 @@ from oracles_process import imep_bar
 
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
-from crankpress.engine import (
+from crankpress.cli.engine import resolve_for
+from crankpress.engine import EngineGeometry
+from crankpress.engine_description import (
     DEFAULT_ORIGIN,
     EngineDescription,
     EngineFileError,
-    EngineGeometry,
+    EngineSource,
     firing_order_to_tdc_deg,
     load_engine,
-    resolve_engine,
 )
 from crankpress.process.calibration import EncoderCalibration
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
 
 #: A different engine from the simulator's default (999 cc three-cylinder, 71.9 x 82 mm).
 ENGINE = {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5}
@@ -111,7 +113,11 @@ def test_unreadable_files_are_named(tmp_path):
 
 
 def test_precedence_file_over_metadata_over_defaults():
-    meta = {"engine": EngineDescription(EngineGeometry(**ENGINE), 1.1).to_metadata()}
+    meta = {"engine": EngineDescription(EngineGeometry(**ENGINE), 1.1, source=EngineSource.RECORDING).to_metadata()}
+
+    def resolve_engine(md, override=None):
+        return resolve_for(md, override, warn=False)
+
     desc, note = resolve_engine({})
     assert desc.is_default and note == DEFAULT_ORIGIN
     desc, note = resolve_engine(meta)
@@ -123,7 +129,7 @@ def test_precedence_file_over_metadata_over_defaults():
     # a derived file processed with the defaults still has no description
     derived = {"engine": EngineDescription().to_metadata(), "provenance": {"engine": DEFAULT_ORIGIN}}
     assert resolve_engine(derived)[0].is_default
-    cfg = PipelineConfig.from_metadata(meta)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata(meta), kind="encoder")
     assert (cfg.geometry.bore_m, cfg.tdc_offset_deg) == (0.0719, 1.1)
 
 
@@ -131,7 +137,7 @@ def test_corrected_firing_tdcs_fold_cylinder_1_into_the_frame():
     d = EngineDescription(tdc_offset_deg=1.0, cylinder_tdc_offset_deg=(0.25, 0.5, -0.25))
     assert d.index_angle_deg == 0.75
     assert d.corrected_geometry().firing_tdc_deg == (0.0, 240.25, 479.5)
-    cfg = PipelineConfig.from_engine(d)
+    cfg = PipelineConfig.for_recording(RecordingInfo.from_metadata({}), engine=d, kind="encoder")
     assert (cfg.index_angle_deg, cfg.firing_tdc_deg) == (0.75, (0.0, 240.25, 479.5))
 
 
@@ -153,7 +159,8 @@ def _process(blocks, metadata, **engine_changes):
     te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
     cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
     desc = dataclasses.replace(EngineDescription.from_metadata(metadata["engine"]), **engine_changes)
-    return list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+    return list(run(blocks, PipelineConfig.for_recording(
+        RecordingInfo.from_metadata({}), engine=desc, kind="encoder", calibration=cal)))
 
 
 def _errors(out, truth, n_cyl=3):
@@ -248,7 +255,7 @@ def test_docs_example_loads_and_every_key_is_documented(tmp_path):
     import re
     from pathlib import Path
 
-    from crankpress import engine as E
+    from crankpress import engine_description as E
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "engine.md").read_text()
     example = re.search(r"## The file\n\n```toml\n(.*?)```", doc, re.S).group(1)
@@ -313,7 +320,8 @@ def test_four_cylinders_firing_1_3_4_2():
                                                                                               360.0)})
     te = next(b for b in blocks if isinstance(b, B.TruthEncoder))
     cal = EncoderCalibration(mark_deg=np.asarray(te.mark_deg, dtype=np.float64), source="truth")
-    out = list(run(blocks, PipelineConfig.from_engine(desc, calibration=cal)))
+    out = list(run(blocks, PipelineConfig.for_recording(
+        RecordingInfo.from_metadata({}), engine=desc, kind="encoder", calibration=cal)))
     for c, (bias, pmax, imep) in _errors(out, _truth(blocks), n_cyl=4).items():
         assert abs(bias) < 0.1 and pmax < 0.002 and imep < 0.005, (c, bias, pmax, imep)
 
@@ -343,3 +351,22 @@ def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
     at_tdc = np.isclose(local, 0.0)
     assert at_tdc.sum() == 2 * n_cyl  # every firing TDC of the two cycles lies on the 0.5-deg grid
     assert np.allclose(u[..., 1][at_tdc], 1.0)
+
+
+def test_engine_as_processed_and_the_plain_engine():
+    """A recording's section carries the source; the plain engine (a model's validity range,
+    comparisons between recordings) does not, so equal engines from different places are equal.
+    The encoder path stores an unknown offset as the 0 it used; the tooth path keeps it unknown."""
+    from crankpress.process.offline import engine_as_processed
+
+    a = EngineDescription(EngineGeometry(**ENGINE), source=EngineSource.MAPPING)
+    b = EngineDescription(EngineGeometry(**ENGINE), source=EngineSource.ENGINE_FILE)
+    assert a.to_metadata() == b.to_metadata() and "source" not in a.to_metadata()
+    assert "tdc_offset_deg" not in a.to_metadata()
+    assert a.to_metadata(with_source=True)["source"] == "mapping"
+    assert EngineDescription.from_metadata(a.to_metadata(with_source=True)).source is EngineSource.MAPPING
+    enc = engine_as_processed(a, PipelineConfig(kind="encoder"))
+    teeth = engine_as_processed(a, PipelineConfig(kind="teeth"))
+    assert (enc["tdc_offset_deg"], enc["source"]) == (0.0, "mapping") and "tdc_offset_deg" not in teeth
+    known = dataclasses.replace(a, tdc_offset_deg=1.35)
+    assert engine_as_processed(known, PipelineConfig(kind="teeth"))["tdc_offset_deg"] == 1.35

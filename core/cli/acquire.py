@@ -90,7 +90,7 @@ def _engine_metadata(args, source, mapped=None) -> dict:
     desc = engine_override(args) or mapped
     extra = {}
     if desc is not None:
-        extra["engine"] = desc.to_metadata()
+        extra["engine"] = desc.to_metadata(with_source=True)
     tp = test_point_section(desc, _given(args, "rpm"), _given(args, "load"))
     if tp is not None:
         extra["test_point"] = {**source.metadata().get("test_point", {}), **tp}
@@ -162,19 +162,22 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     """The pipeline as a listener writing a derived recording beside the raw one."""
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
+    from ..process.offline import engine_as_processed
     from ..process.pipeline import LivePipeline, PipelineConfig
-    from .engine import resolve_for
+    from ..recording.info import RecordingInfo
+    from .engine import warn_default_engine
 
-    meta = {**source.metadata(), **(extra or {})}
-    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(meta)) if args.encoder else None
-    desc, note = resolve_for(meta)
-    config = PipelineConfig.from_metadata(meta, engine=desc, calibration=cal)
+    info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
+    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
+    warn_default_engine(info.engine)
+    config = PipelineConfig.for_recording(info, calibration=cal)
     from ..recording.output import incomplete_path
 
     path = out.with_name(out.stem + "_processed.mcap")
-    derived = open_derived(path, config, source_metadata={**meta, "engine": desc.to_metadata()},
+    derived = open_derived(path, config, source_metadata={**info.metadata,
+                                                         "engine": engine_as_processed(info.engine, config)},
                            source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
-                           keep_partial_as=incomplete_path(path), provenance={"engine": note})
+                           keep_partial_as=incomplete_path(path), provenance={"engine": info.engine_note})
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
@@ -495,6 +498,14 @@ def run_info(args) -> int:
             tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+    from ..process.offline import describe_engine
+    from ..recording.info import RecordingInfo
+
+    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
+    if rinfo.kind is not None:
+        print(f"kind: {rinfo.kind.value}" + (" (the tooth before the gap left out)"
+                                              if rinfo.chain == "teeth" and rinfo.skip_tooth_beside_gap else ""))
+    print(describe_engine(rinfo.engine, rinfo.engine_note))
     stop = rec.metadata.get("interrupted")
     if isinstance(stop, dict) and stop.get("interrupted"):
         cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
