@@ -128,6 +128,8 @@ class MappedFileSource(Source):
     #: The tooth wheels of the test beds these files come from (sampled pickups and their edge
     #: lists alike) have an unreliable edge at the tooth before the gap.
     skip_tooth_beside_gap = True
+    #: The mapping, loaded by the subclass.
+    map: ImportMap
 
     def recording_kind(self) -> RecordingKind | None:
         """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth

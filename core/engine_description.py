@@ -235,7 +235,7 @@ class EngineDescription:
         md.update(crankcase_pressure_bar=self.crankcase_pressure_bar)
         if self.tdc_offset_deg is not None:
             md["tdc_offset_deg"] = self.tdc_offset_deg
-        md.update(cylinder_tdc_offset_deg=list(self.cylinder_tdc_offset_deg), name=self.name)
+        md.update(cylinder_tdc_offset_deg=list(self.cylinder_tdc_offset_deg or ()), name=self.name)
         if with_source:
             md["source"] = self.source.value
         return md
@@ -258,8 +258,9 @@ class EngineDescription:
             tdc = tuple(CYCLE_DEG * i / n for i in range(n))
         tdc = tuple(_number_list(where, "firing_tdc_deg", tdc, n))
         try:
-            geo = EngineGeometry(*(_number(where, k, engine.get(k, getattr(d, k)), lo=0.0)
-                                   for k in ("bore_m", "stroke_m", "conrod_m", "compression_ratio")), n, tdc)
+            lengths = {k: _number(where, k, engine.get(k, getattr(d, k)), lo=0.0)
+                       for k in ("bore_m", "stroke_m", "conrod_m", "compression_ratio")}
+            geo = EngineGeometry(**lengths, n_cylinders=n, firing_tdc_deg=tdc)
         except ValueError as exc:
             raise EngineFileError(f"{where}: {exc}") from None
         corr = engine.get("cylinder_tdc_offset_deg")
@@ -342,7 +343,7 @@ class EngineDescription:
         """The description as a commented TOML file (what ``crankpress engine-config`` writes)."""
         g = self.geometry
         tdc = ", ".join(repr(float(t)) for t in g.firing_tdc_deg)
-        corr = ", ".join(repr(float(t)) for t in self.cylinder_tdc_offset_deg)
+        corr = ", ".join(repr(float(t)) for t in self.cylinder_tdc_offset_deg or ())
         lines = [
             "# crankpress engine description (docs/engine.md). Lengths in mm, angles in crank deg.",
             "[engine]",

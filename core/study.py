@@ -46,7 +46,7 @@ from .model.workflow import METHODS, NO_PRIOR, TrainSettings, cycle_theta0_deg, 
 
 if TYPE_CHECKING:
     from .acquire.sim.config import SimConfig
-    from .engine import EngineDescription
+    from .engine_description import EngineDescription
     from .model.workflow import Bundle, Split
     from .process.calibration import EncoderCalibration
     from .process.dataset import CycleSet

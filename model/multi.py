@@ -20,7 +20,7 @@ import numpy as np
 from .workflow import Bundle, EstimatorKey, Split
 
 if TYPE_CHECKING:
-    from ..engine import EngineDescription
+    from ..engine_description import EngineDescription
     from ..process.dataset import CycleSet
     from .evaluate import CycleErrors
     from .narx import Scaling

@@ -17,7 +17,7 @@ from .evaluate import cycle_errors
 from .workflow import Bundle, cycle_theta0_deg, input_arrays, load_bundle
 
 if TYPE_CHECKING:
-    from ..engine import EngineDescription
+    from ..engine_description import EngineDescription
     from ..process.dataset import CycleSet
 
 PREDICTED_MERGED_TOPIC = "/model/merged"

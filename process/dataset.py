@@ -65,7 +65,7 @@ class CycleSet:
     metadata: dict = field(default_factory=dict)
     time_s: np.ndarray | None = None  # (n,) time of each cycle's first sample, s since the trigger
     cylinders: tuple = ()
-    engine: EngineDescription | None = None
+    engine: EngineDescription = None  # type: ignore[assignment]  # None: parsed from the metadata in __post_init__
 
     def __post_init__(self):
         if self.engine is None:

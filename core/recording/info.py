@@ -193,11 +193,13 @@ class RecordingInfo:
         """
         metadata = dict(metadata or {})
         topics = tuple(topics)
-        src = metadata.get("source") if isinstance(metadata.get("source"), dict) else {}
+        declared_source = metadata.get("source")
+        src: dict = declared_source if isinstance(declared_source, dict) else {}
         declared = src.get("kind")
         legacy_kind, legacy_skip = _legacy_declarations(topics, src.get("name"))
         skip = src.get("skip_tooth_beside_gap", legacy_skip)
         where = str(path) if path is not None else "the live recording"
+        kind: RecordingKind | None
         if declared is not None:
             try:
                 kind = RecordingKind(declared)
@@ -227,7 +229,7 @@ class RecordingInfo:
         channels = None
         if ADC_TOPIC in topics:
             for _, _, b in rec.iter_messages([ADC_TOPIC]):
-                channels = [ch.name for ch in b.channels]
+                channels = [ch.name for ch in getattr(b, "channels", ())]
                 break
         return cls.from_metadata(rec.metadata, topics, analog_channels=channels, path=getattr(rec, "path", None))
 
