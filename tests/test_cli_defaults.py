@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from crankpress import study as study_module
 from crankpress.acquire.can_frames import FrameLayout
 from crankpress.acquire.can_import import CanLogSource
 from crankpress.acquire.can_source import CanToothSource, layout_from_args
@@ -22,6 +21,8 @@ from crankpress.acquire.sim.config import AdcConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.tdms_import import TdmsSource
 from crankpress.cli import build_parser
+from crankpress.cli import study as study_module
+from crankpress.cli.study import StudySettings
 from crankpress.model.narx import NarxConfig
 from crankpress.model.ragd import RagdConfig
 from crankpress.model.workflow import Split, train_bundle
@@ -29,7 +30,6 @@ from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.offline import process_recording
 from crankpress.process.pipeline import PipelineConfig
 from crankpress.process.tooth_calibration import learn_tooth_angles
-from crankpress.study import StudySettings
 
 
 def parse(*argv):

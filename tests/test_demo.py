@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from crankpress.cli import build_parser, main
-from crankpress.demo import MULTI_EFFORT, MULTI_TEST_POINT
+from crankpress.cli.demo import MULTI_EFFORT, MULTI_TEST_POINT
+from crankpress.cli.study import GRID_DATA_SEED, StudySettings
 from crankpress.model.workflow import METHODS
-from crankpress.study import GRID_DATA_SEED, StudySettings
 
 #: How the results files name the estimators (their labels), in table order.
 LABELS = tuple(k.label for k in METHODS)

@@ -23,8 +23,6 @@ LAYER_OF = {
     "crankpress.model": "model",
     "crankpress.viz": "viz",
     "crankpress.cli": "front",
-    "crankpress.demo": "front",
-    "crankpress.study": "front",
     "crankpress.__main__": "front",
 }
 MAY_IMPORT = {

@@ -7,20 +7,9 @@ import re
 import pytest
 
 from crankpress.cli import main
+from crankpress.cli.study import KEY_ROWS, MULTI, ROWS, SIM_ENGINES, StudySettings, plan, recording_points
+from crankpress.cli.study_report import MAP_FIGURES, beaten_by, map_acceptance, why_not_met
 from crankpress.model.workflow import METHODS
-from crankpress.study import (
-    KEY_ROWS,
-    MAP_FIGURES,
-    MULTI,
-    ROWS,
-    SIM_ENGINES,
-    StudySettings,
-    beaten_by,
-    map_acceptance,
-    plan,
-    recording_points,
-    why_not_met,
-)
 
 #: How the results files name the estimators (their labels), in table order.
 LABELS = tuple(k.label for k in METHODS)
@@ -101,7 +90,7 @@ def test_seed_spread_and_raw_numbers(report):
     # coast-down, motored run (its TDC offset), every point raw and processed
     assert len(list((d / "rec" / "engine_b").glob("*.mcap"))) == 2 + 2 * len(recording_points(s, "b"))
     mtimes = [f.stat().st_mtime_ns for f in files]
-    from crankpress.study import prepare_recordings
+    from crankpress.cli.study import prepare_recordings
 
     prepare_recordings(StudySettings.quick_settings(work_dir=str(d / "rec")))
     assert [f.stat().st_mtime_ns for f in files] == mtimes

@@ -26,8 +26,8 @@ typical session (docs/tutorial.md walks through it):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from ..demo import add_demo
     from .acquire import COMMANDS as ACQUIRE
+    from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
     from .process import COMMANDS as PROCESS

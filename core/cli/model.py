@@ -427,7 +427,7 @@ def run_predict(args: argparse.Namespace) -> int:
 
 
 def add_study(sub: argparse._SubParsersAction) -> None:
-    from ..study import StudySettings
+    from .study import StudySettings
 
     s = StudySettings
     p = add_command(
@@ -466,7 +466,7 @@ def add_study(sub: argparse._SubParsersAction) -> None:
                    help=f"seeds of the spread of the key rows, comma list (default {','.join(map(str, s.seeds))})")
     p.add_argument("--engines", type=lambda t: tuple(x.strip() for x in t.split(",") if x.strip()), default=None,
                    help="simulated engines of the multi-condition model, comma list of names in "
-                        f"core/study.py SIM_ENGINES (default {','.join(s.engines)})")
+                        f"core/cli/study.py SIM_ENGINES (default {','.join(s.engines)})")
     p.add_argument("--jobs", type=int, default=s.jobs,
                    help="worker processes, each single-threaded (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
@@ -474,13 +474,13 @@ def add_study(sub: argparse._SubParsersAction) -> None:
 
 
 def run_study_cmd(args: argparse.Namespace) -> int:
-    from ..study import StudySettings, run_study
+    from .study import StudySettings, run_study
 
     kw: dict[str, Any] = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}
     for name in ("epochs", "cycles", "train_cycles", "seeds", "engines"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
-    from ..study import SIM_ENGINES
+    from .study import SIM_ENGINES
 
     unknown = [e for e in kw.get("engines", ()) if e not in SIM_ENGINES]
     if unknown or kw.get("engines") == ():

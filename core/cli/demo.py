@@ -11,7 +11,7 @@
    table with the paper's figures for comparison;
 6. train the multi-condition model exactly as ``crankpress study`` trains its "multi" job
    (1000/10, 1000/20, 2000/10, 2000/20: 30 training and 10 validation cycles each,
-   velocity scaled by the mean speed; :func:`crankpress.study.job_settings`, trained by
+   velocity scaled by the mean speed; :func:`crankpress.cli.study.job_settings`, trained by
    :func:`crankpress.model.workflow.train_recordings`) and
    score it at the unseen 1500 rpm 15 Nm, inside the trained range, beside the baselines
    and the single-point model there, and on the unseen cycles of its trained points
@@ -39,10 +39,10 @@ if TYPE_CHECKING:
 
     import numpy as np
 
-    from .acquire.sim.testbed import SimTestBed
-    from .model.workflow import Bundle, Split
-    from .process.calibration import EncoderCalibration
-    from .process.dataset import CycleSet
+    from ..acquire.sim.testbed import SimTestBed
+    from ..model.workflow import Bundle, Split
+    from ..process.calibration import EncoderCalibration
+    from ..process.dataset import CycleSet
 
 EFFORT = {  # epochs, cycles of the training point, cycles of the other points
     "quick": (200, 200, 100),
@@ -80,7 +80,7 @@ def _point(text: str) -> tuple[float, float]:
 
 
 def add_demo(sub: argparse._SubParsersAction) -> None:
-    from .model.ragd import RagdConfig
+    from ..model.ragd import RagdConfig
 
     p = sub.add_parser(
         "demo",
@@ -131,7 +131,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
-    from .acquire.capture import record
+    from ..acquire.capture import record
 
     if path.exists():
         print(f"  reusing {path}")
@@ -141,7 +141,7 @@ def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
 
 
 def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
-    from .process.offline import process_recording
+    from ..process.offline import process_recording
 
     out = raw.with_name(raw.stem + "_processed.mcap")
     if out.exists():
@@ -160,13 +160,13 @@ def _raw_name(out: Path, rpm: float, nm: float, cycles: int, seed: int) -> Path:
 def run_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .acquire.sim.testbed import SimTestBed
-    from .cli.model import _progress_bar
-    from .model.estimator import by_label
-    from .model.evaluate import format_table
-    from .model.workflow import Split, TrainSettings, evaluate, load_bundle, save_bundle, train_recordings
-    from .process.calibration import EncoderCalibration, calibrate_recording
-    from .process.dataset import load_cycles
+    from ..acquire.sim.testbed import SimTestBed
+    from ..model.estimator import by_label
+    from ..model.evaluate import format_table
+    from ..model.workflow import Split, TrainSettings, evaluate, load_bundle, save_bundle, train_recordings
+    from ..process.calibration import EncoderCalibration, calibrate_recording
+    from ..process.dataset import load_cycles
+    from .model import _progress_bar
     from .study import GRID_DATA_SEED, StudySettings
 
     t_start = time.perf_counter()
@@ -270,7 +270,7 @@ def run_demo(args: argparse.Namespace) -> int:
               "lagged inverse (a linear map of speed, acceleration and earlier accelerations)")
         results["multi"] = _multi_stage(args, out, grid, grid_data, m_epochs, bundle, points[0])
 
-    from .recording.output import atomic_output
+    from ..recording.output import atomic_output
 
     with atomic_output(out / "results.json", overwrite=True, what="the demo's results") as tmp:
         tmp.write_text(json.dumps(results, indent=1))
@@ -300,11 +300,11 @@ def _multi_stage(args: argparse.Namespace, out: Path, grid: Sequence[tuple[float
 
     import numpy as np
 
-    from .cli.model import _progress_bar
-    from .model.estimator import EstimatorKind as K
-    from .model.estimator import by_label
-    from .model.evaluate import format_table
-    from .model.workflow import NO_PRIOR, Split, evaluate, load_bundle, save_bundle, train_recordings
+    from ..model.estimator import EstimatorKind as K
+    from ..model.estimator import by_label
+    from ..model.evaluate import format_table
+    from ..model.workflow import NO_PRIOR, Split, evaluate, load_bundle, save_bundle, train_recordings
+    from .model import _progress_bar
     from .study import GRID_DATA_SEED, StudySettings, job_settings
 
     s = replace(StudySettings(), epochs=epochs)
@@ -378,17 +378,17 @@ def _view(args: argparse.Namespace, out: Path, processed: Path, bundle: Bundle, 
     """Write the .rrd (processed data, training curves, reconstruction) and spawn where possible."""
     import numpy as np
 
-    from .cli.viewer import open_job_viewer
+    from .viewer import open_job_viewer
 
     words = args.viewer or ["save", str(out / "demo.rrd")]
     viewer = open_job_viewer(argparse.Namespace(viewer=words), "crankpress demo", model=True, training=True)
     if viewer is None:
         print("  no viewer (--viewer none)")
         return
-    from .model.predict import reconstruction_arrays
-    from .recording.reader import open_recording
-    from .viz.log_blocks import BlockLogger, log_provenance, provenance_markdown
-    from .viz.log_model import log_reconstruction, log_training
+    from ..model.predict import reconstruction_arrays
+    from ..recording.reader import open_recording
+    from ..viz.log_blocks import BlockLogger, log_provenance, provenance_markdown
+    from ..viz.log_model import log_reconstruction, log_training
 
     rec = open_recording(processed)
     listen = viewer.listener(lambda r: BlockLogger(r, batch_s=1e9))
