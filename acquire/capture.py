@@ -37,6 +37,12 @@ def request_stop(signal_name: str) -> None:
         _stop_requested.append(signal_name)
 
 
+def clear_stop_request() -> None:
+    """Forget a stop asked for by :func:`request_stop` (before and after a recording under
+    signal handlers, so that one signal ends one recording)."""
+    _stop_requested.clear()
+
+
 @dataclass
 class RecordSummary:
     """What one recording run produced."""

@@ -26,11 +26,12 @@ typical session (docs/tutorial.md walks through it):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from .acquire import COMMANDS as ACQUIRE
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
     from .process import COMMANDS as PROCESS
+    from .record import add_import, add_record, add_sim_config
+    from .recordings import add_info, add_recover
     from .tdc import COMMANDS as TDC
     from .viewer import COMMANDS as VIZ
 
@@ -42,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
-    for add in ACQUIRE + ENGINE + PROCESS + TDC + MODEL + VIZ:
+    acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)

@@ -6,12 +6,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 __all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "add_quiet", "add_write_options",
-           "check_inputs"]
+           "check_inputs", "refuses_existing"]
 
 
 def add_output(parser: argparse.ArgumentParser, help: str, *, required: bool = False, **kwargs: Any) -> None:
@@ -131,3 +132,16 @@ def check_inputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
         if problem is not None:
             flag = f"{action.option_strings[-1]} " if action.option_strings else ""
             raise ValueError(f"{flag}{path}: {problem}")
+
+
+def refuses_existing(out: Path, overwrite: bool, inputs: tuple = ()) -> bool:
+    """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given,
+    or ``out`` is one of ``inputs`` (refused with ``--overwrite`` too)."""
+    from ..recording.output import check_output
+
+    try:
+        check_output(out, inputs=inputs, overwrite=overwrite, what="a recording")
+    except (FileExistsError, ValueError, IsADirectoryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return True
+    return False

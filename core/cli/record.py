@@ -1,19 +1,16 @@
-"""Command-line front ends of the acquire stage: record, import, info, recover, sim-config."""
+"""Command-line front ends of the acquire stage: record, import, sim-config."""
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import math
-import signal
 import sys
-import threading
 import warnings
 from pathlib import Path
 
 from .engine import add_engine_option
-from .options import add_command, add_input, add_output, add_write_options
+from .options import add_command, add_input, add_output, add_write_options, refuses_existing
+from .signals import record_interruptible, say_interrupted
 
 DEFAULT_DIR = Path("recordings")
 
@@ -181,75 +178,6 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
 
-@contextlib.contextmanager
-def _signals_end_recording():
-    """SIGINT, SIGTERM and SIGHUP end a recording like Ctrl-C while inside.
-
-    The first signal asks :func:`~crankpress.acquire.capture.record` to stop after the block
-    in hand (:func:`~crankpress.acquire.capture.request_stop`), so the writer is never cut
-    mid-chunk; a second one raises :class:`~crankpress.acquire.capture.StopRecording` at
-    once (a source that hangs). The previous handlers are restored on exit."""
-    from ..acquire.capture import StopRecording, _stop_requested, request_stop
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    fired = []
-    _stop_requested.clear()
-
-    def handler(signum, frame):
-        fired.append(signum)
-        if len(fired) == 1:
-            request_stop(signal.Signals(signum).name)
-        elif len(fired) == 2:
-            raise StopRecording(signal.Signals(fired[0]).name)
-
-    names = [n for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)]
-    previous = {n: signal.signal(getattr(signal, n), handler) for n in names}
-    try:
-        yield
-    finally:
-        for n, h in previous.items():
-            signal.signal(getattr(signal, n), h)
-        _stop_requested.clear()
-
-
-def _record_interruptible(source, out, **kwargs):
-    """``record(...)`` under :func:`_signals_end_recording`; returns ``(summary, signal name or None)``."""
-    from ..acquire.capture import record
-
-    try:
-        with _signals_end_recording():
-            return record(source, out, **kwargs), None
-    except KeyboardInterrupt as exc:
-        summary = getattr(exc, "summary", None)
-        if summary is None:  # before the file was opened: nothing to finish
-            raise
-        return summary, summary.interrupted
-
-
-def _say_interrupted(out: Path, summary, stopped: str | None) -> int:
-    """Exit status of a recording command: 0, or 130 (after one stderr line) when it was
-    ended early by Ctrl-C, SIGTERM or SIGHUP (all alike: 128 + SIGINT)."""
-    if stopped is None:
-        return 0
-    print(f"interrupted by {stopped}: kept {out}, complete with the {summary.duration_s:.2f} s recorded "
-          "(marked interrupted in its metadata and /events)", file=sys.stderr)
-    return 130
-
-
-def _refuses_existing(out: Path, overwrite: bool, inputs=()) -> bool:
-    """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given,
-    or ``out`` is one of ``inputs`` (refused with ``--overwrite`` too)."""
-    from ..recording.output import check_output
-
-    try:
-        check_output(out, inputs=inputs, overwrite=overwrite, what="a recording")
-    except (FileExistsError, ValueError, IsADirectoryError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return True
-    return False
-
 
 def _record_inputs(args) -> tuple:
     """Files ``record`` reads (a --config, an --encoder table): never to be written over."""
@@ -264,7 +192,7 @@ def run_record(args) -> int:
         raise ValueError(f"--engine {args.engine}: the simulated test bed's engine is its own configuration; "
                          "write it with `crankpress sim-config -o bed.toml`, edit [engine] there and pass "
                          "--config bed.toml (--engine is for hardware sources)")
-    if _refuses_existing(out, args.overwrite, _record_inputs(args)):
+    if refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
     from .viewer import block_listener, open_job_viewer
 
@@ -278,7 +206,7 @@ def run_record(args) -> int:
         listeners = [live]
     try:
         with source:
-            summary, stopped = _record_interruptible(
+            summary, stopped = record_interruptible(
                 source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
                 inputs=_record_inputs(args), keep_partial_as=incomplete_path(out), extra_metadata=extra)
         if live is not None:
@@ -312,7 +240,7 @@ def run_record(args) -> int:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
     print(f"next: crankpress info {out}")
-    return _say_interrupted(out, summary, stopped)
+    return say_interrupted(out, summary, stopped)
 
 
 def _print_stream_counts(source) -> None:
@@ -371,7 +299,7 @@ def _import_source(args):
 
 def run_import(args) -> int:
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
-    if _refuses_existing(args.output, args.overwrite, inputs):
+    if refuses_existing(args.output, args.overwrite, inputs):
         return 2
     if args.rpm is not None and not (math.isfinite(args.rpm) and args.rpm > 0):
         raise ValueError(f"--rpm {args.rpm}: the engine speed must be a number > 0 rpm, e.g. --rpm 1200")
@@ -381,7 +309,7 @@ def run_import(args) -> int:
     mapping = getattr(source, "map", None)
     extra = _engine_metadata(args, source, getattr(mapping, "engine", None))
     with source:
-        summary, stopped = _record_interruptible(source, args.output, overwrite=args.overwrite,
+        summary, stopped = record_interruptible(source, args.output, overwrite=args.overwrite,
                                                  progress=not args.quiet, inputs=inputs, extra_metadata=extra)
     if stopped is not None:
         print(f"interrupted by {stopped}: nothing written to {args.output} (run the import again)", file=sys.stderr)
@@ -394,203 +322,6 @@ def run_import(args) -> int:
     print(f"next: crankpress info {args.output}")
     return 0
 
-
-def add_info(sub) -> None:
-    p = add_command(
-        sub, "info", run_info,
-        help="show topics, counts, duration, test point and metadata of a recording",
-        description=(
-            "Summarise a crankpress recording: every topic with its message type and count, "
-            "the duration, the test point, and the metadata sections (engine, sensors, "
-            "scalings, seed, format version). Every chunk is decompressed and its CRC checked "
-            "first (--quick skips that): a damaged or cut-off file is listed by damaged byte "
-            "range with what `crankpress recover` would keep, and info exits with status 2."
-        ),
-        epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
-    )
-    add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--quick", action="store_true",
-                   help="read only the summary; skip decompressing every chunk and checking its CRC")
-
-
-def _short(value):
-    """A number rounded to 6 significant digits for display; anything else unchanged."""
-    if isinstance(value, float):
-        return float(f"{value:.6g}")
-    if isinstance(value, list):
-        return [_short(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _short(v) for k, v in value.items()}
-    return value
-
-
-def _fmt_section(value, indent="    ") -> list[str]:
-    lines = []
-    if isinstance(value, dict):
-        for key, item in value.items():
-            if isinstance(item, dict):
-                lines.append(f"{indent}{key}:")
-                lines += _fmt_section(item, indent + "  ")
-            else:
-                text = json.dumps(_short(item))
-                lines.append(f"{indent}{key}: {text if len(text) < 90 else text[:87] + '...'}")
-    else:
-        lines.append(f"{indent}{json.dumps(value)}")
-    return lines
-
-
-def _print_damage(res) -> None:
-    """The damaged byte ranges and dropped chunks of a scan, and what recover would keep."""
-    print(f"{res.path}: {len(res.damage)} damaged byte range(s) in {res.size} B:")
-    for d in res.damage:
-        print(f"  {d}")
-    for c in res.chunks:
-        if not c.kept:
-            print(f"  chunk at byte {c.offset}: dropped: {c.reason}")
-    print(f"recover would keep {len(res.kept_chunks)} of {len(res.chunks)} chunks "
-          f"({res.kept_messages()} messages), {len(res.metadata)} metadata records, "
-          f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
-
-
-def run_info(args) -> int:
-    from ..recording.reader import RecordingError, open_recording
-
-    verified = None
-    if not args.quick:
-        from ..recording.scan import scan
-
-        res = scan(args.file)
-        if res.damaged or not res.complete:
-            if args.json:
-                print(json.dumps({
-                    "file": str(args.file), "damaged": True,
-                    "damage": [{"start": d.start, "end": d.end, "reason": d.reason} for d in res.damage],
-                    "chunks": [{"offset": c.offset, "end": c.end, "kept": c.kept, "reason": c.reason,
-                                "messages": c.messages} for c in res.chunks],
-                }, indent=2))
-            else:
-                _print_damage(res)
-            raise RecordingError(res.summary_line())
-        verified = len(res.chunks)
-    rec = open_recording(args.file)
-    topics = rec.topics()
-    t0, t1 = rec.time_range_ns()
-    attachments = rec.attachments()
-    if args.json:
-        print(json.dumps({
-            "file": str(args.file),
-            "format_version": rec.format_version,
-            "duration_s": (t1 - t0) / 1e9,
-            "topics": {t.topic: {"message": t.message, "count": t.count} for t in topics},
-            "metadata": rec.metadata,
-            "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in attachments.items()},
-        }, indent=2))
-        return 0
-    size = args.file.stat().st_size
-    print(f"{args.file}  ({size / 1e6:.1f} MB, format v{rec.format_version}, {rec.root.get('writer', '?')})")
-    tp = dict(rec.metadata.get("test_point", {}) or {})
-    if tp.get("speed_rpm") is None and tp.get("mode") != "coast_down":
-        from ..process.offline import measured_speed_rpm
-
-        speed = measured_speed_rpm(rec)
-        if speed is not None:  # the recording does not say: measured (mean crank speed), load unknown
-            tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
-    if tp:
-        print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
-    from ..process.offline import describe_engine
-    from ..recording.info import RecordingInfo
-
-    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
-    if rinfo.kind is not None:
-        print(f"kind: {rinfo.kind.value}" + (" (the tooth before the gap left out)"
-                                              if rinfo.chain == "teeth" and rinfo.skip_tooth_beside_gap else ""))
-    print(describe_engine(rinfo.engine, rinfo.engine_note))
-    stop = rec.metadata.get("interrupted")
-    if isinstance(stop, dict) and stop.get("interrupted"):
-        cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
-                  if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
-        print(f"INTERRUPTED by {stop.get('signal', '?')} after {_short(stop.get('duration_s'))} s of data{cycles}")
-    print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
-    if verified is not None:
-        print(f"integrity: {verified} chunks, every CRC verified")
-    print("topics:")
-    for t in topics:
-        print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
-    if any(t.topic == "/raw/adc" for t in topics):
-        print("analogue channels:")
-        print("\n".join(_analog_lines(rec)))
-    if attachments:
-        print("attachments:")
-        for name, (media, data) in attachments.items():
-            print(f"  {name} ({media}, {len(data)} bytes)")
-    print("metadata:")
-    for section, value in rec.metadata.items():
-        if section == "simulator":
-            print(f"  {section}: (full simulator configuration; crankpress info --json shows it)")
-            continue
-        print(f"  {section}:")
-        print("\n".join(_fmt_section(value)))
-    return 0
-
-
-def _analog_lines(rec) -> list:
-    """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
-    from ..recording.reader import RecordingError
-
-    try:  # the first analogue block (info --quick on a damaged file: the summary's word is all there is)
-        block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
-    except RecordingError as exc:
-        return [f"  (the first analogue block cannot be read: {exc})"]
-    if block is None:
-        return ["  (no analogue block)"]
-    md = rec.metadata
-    found = {**{r: v for r, v in (md.get("sensors", {}).get("adc", {}) or {}).items() if isinstance(v, dict)},
-             **(md.get("csv", {}).get("analog", {}) or {})}
-    stored = "int16 codes" if block.codes.dtype.kind == "i" else f"{block.codes.dtype.name} samples"
-    source = md.get("source", {})
-    default = f"as the source wrote it ({source.get('name', '?') if isinstance(source, dict) else source})"
-    lines = []
-    for ch in block.channels:
-        src = found[ch.name].get("scaling", default) if isinstance(found.get(ch.name), dict) else default
-        lines.append(f"  {ch.name:<8} {stored}, value = (x * {ch.volts_per_code:.9g} + {ch.volts_offset:.9g}) "
-                     f"* {ch.unit_per_volt:.9g} + {ch.unit_offset:.9g} {ch.unit}; scaling: {src}")
-    return lines
-
-
-def add_recover(sub) -> None:
-    p = add_command(
-        sub, "recover", run_recover,
-        help="rewrite a cut-off or damaged recording (crash, kill -9, bad disk) whole",
-        description=(
-            "Copy every message of every intact chunk of an interrupted or damaged recording "
-            "into a new, finished file: damaged chunks (CRC mismatch, cut off, bad zstd frame) "
-            "are skipped and reported, the chunks after them kept; a damaged summary or footer "
-            "is rebuilt. The input is only read; the output must be a new file."
-        ),
-        epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
-    )
-    add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
-    add_write_options(p, "new output file", required=True, quiet=False)
-
-
-def run_recover(args) -> int:
-    from ..recording.recover import recover
-
-    report = recover(args.file, args.output, overwrite=args.overwrite)
-    state = "was already complete" if report.was_complete else "was cut off or damaged"
-    print(f"{args.file} {state}; wrote {args.output}")
-    kept = len(report.chunks) - len(report.dropped_chunks)
-    print(f"  kept {report.messages} messages ({kept} of {len(report.chunks)} chunks) up to log time "
-          f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
-          f"{report.attachments} attachments")
-    for c in report.dropped_chunks:
-        print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
-    for d in report.damage:
-        print(f"  damaged {d}")
-    if report.orphan_messages:
-        print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
-    return 0
 
 
 def add_sim_config(sub) -> None:
@@ -617,7 +348,7 @@ def run_sim_config(args) -> int:
         return 0
     from ..recording.output import atomic_output
 
-    if _refuses_existing(args.output, False):
+    if refuses_existing(args.output, False):
         return 2
     with atomic_output(args.output, what="a configuration") as tmp:
         tmp.write_text(text)
@@ -625,4 +356,4 @@ def run_sim_config(args) -> int:
     return 0
 
 
-COMMANDS = (add_record, add_import, add_info, add_recover, add_sim_config)
+COMMANDS = (add_record, add_import, add_sim_config)

@@ -1,0 +1,209 @@
+"""Command-line tools for recording files of any source: info (what a file holds, its damage)
+and recover (a recording killed mid-way, rewritten whole)."""
+
+from __future__ import annotations
+
+import json
+
+from .options import add_command, add_input, add_write_options
+
+
+def add_info(sub) -> None:
+    p = add_command(
+        sub, "info", run_info,
+        help="show topics, counts, duration, test point and metadata of a recording",
+        description=(
+            "Summarise a crankpress recording: every topic with its message type and count, "
+            "the duration, the test point, and the metadata sections (engine, sensors, "
+            "scalings, seed, format version). Every chunk is decompressed and its CRC checked "
+            "first (--quick skips that): a damaged or cut-off file is listed by damaged byte "
+            "range with what `crankpress recover` would keep, and info exits with status 2."
+        ),
+        epilog="example:\n  crankpress info recordings/sim_1000rpm_10Nm_seed0.mcap",
+    )
+    add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quick", action="store_true",
+                   help="read only the summary; skip decompressing every chunk and checking its CRC")
+
+
+def _short(value):
+    """A number rounded to 6 significant digits for display; anything else unchanged."""
+    if isinstance(value, float):
+        return float(f"{value:.6g}")
+    if isinstance(value, list):
+        return [_short(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _short(v) for k, v in value.items()}
+    return value
+
+
+def _fmt_section(value, indent="    ") -> list[str]:
+    lines = []
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if isinstance(item, dict):
+                lines.append(f"{indent}{key}:")
+                lines += _fmt_section(item, indent + "  ")
+            else:
+                text = json.dumps(_short(item))
+                lines.append(f"{indent}{key}: {text if len(text) < 90 else text[:87] + '...'}")
+    else:
+        lines.append(f"{indent}{json.dumps(value)}")
+    return lines
+
+
+def _print_damage(res) -> None:
+    """The damaged byte ranges and dropped chunks of a scan, and what recover would keep."""
+    print(f"{res.path}: {len(res.damage)} damaged byte range(s) in {res.size} B:")
+    for d in res.damage:
+        print(f"  {d}")
+    for c in res.chunks:
+        if not c.kept:
+            print(f"  chunk at byte {c.offset}: dropped: {c.reason}")
+    print(f"recover would keep {len(res.kept_chunks)} of {len(res.chunks)} chunks "
+          f"({res.kept_messages()} messages), {len(res.metadata)} metadata records, "
+          f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
+
+
+def run_info(args) -> int:
+    from ..recording.reader import RecordingError, open_recording
+
+    verified = None
+    if not args.quick:
+        from ..recording.scan import scan
+
+        res = scan(args.file)
+        if res.damaged or not res.complete:
+            if args.json:
+                print(json.dumps({
+                    "file": str(args.file), "damaged": True,
+                    "damage": [{"start": d.start, "end": d.end, "reason": d.reason} for d in res.damage],
+                    "chunks": [{"offset": c.offset, "end": c.end, "kept": c.kept, "reason": c.reason,
+                                "messages": c.messages} for c in res.chunks],
+                }, indent=2))
+            else:
+                _print_damage(res)
+            raise RecordingError(res.summary_line())
+        verified = len(res.chunks)
+    rec = open_recording(args.file)
+    topics = rec.topics()
+    t0, t1 = rec.time_range_ns()
+    attachments = rec.attachments()
+    if args.json:
+        print(json.dumps({
+            "file": str(args.file),
+            "format_version": rec.format_version,
+            "duration_s": (t1 - t0) / 1e9,
+            "topics": {t.topic: {"message": t.message, "count": t.count} for t in topics},
+            "metadata": rec.metadata,
+            "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in attachments.items()},
+        }, indent=2))
+        return 0
+    size = args.file.stat().st_size
+    print(f"{args.file}  ({size / 1e6:.1f} MB, format v{rec.format_version}, {rec.root.get('writer', '?')})")
+    tp = dict(rec.metadata.get("test_point", {}) or {})
+    if tp.get("speed_rpm") is None and tp.get("mode") != "coast_down":
+        from ..process.offline import measured_speed_rpm
+
+        speed = measured_speed_rpm(rec)
+        if speed is not None:  # the recording does not say: measured (mean crank speed), load unknown
+            tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
+    if tp:
+        print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+    from ..process.offline import describe_engine
+    from ..recording.info import RecordingInfo
+
+    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
+    if rinfo.kind is not None:
+        print(f"kind: {rinfo.kind.value}" + (" (the tooth before the gap left out)"
+                                              if rinfo.chain == "teeth" and rinfo.skip_tooth_beside_gap else ""))
+    print(describe_engine(rinfo.engine, rinfo.engine_note))
+    stop = rec.metadata.get("interrupted")
+    if isinstance(stop, dict) and stop.get("interrupted"):
+        cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
+                  if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
+        print(f"INTERRUPTED by {stop.get('signal', '?')} after {_short(stop.get('duration_s'))} s of data{cycles}")
+    print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
+    if verified is not None:
+        print(f"integrity: {verified} chunks, every CRC verified")
+    print("topics:")
+    for t in topics:
+        print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
+    if any(t.topic == "/raw/adc" for t in topics):
+        print("analogue channels:")
+        print("\n".join(_analog_lines(rec)))
+    if attachments:
+        print("attachments:")
+        for name, (media, data) in attachments.items():
+            print(f"  {name} ({media}, {len(data)} bytes)")
+    print("metadata:")
+    for section, value in rec.metadata.items():
+        if section == "simulator":
+            print(f"  {section}: (full simulator configuration; crankpress info --json shows it)")
+            continue
+        print(f"  {section}:")
+        print("\n".join(_fmt_section(value)))
+    return 0
+
+
+def _analog_lines(rec) -> list:
+    """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
+    from ..recording.reader import RecordingError
+
+    try:  # the first analogue block (info --quick on a damaged file: the summary's word is all there is)
+        block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+    except RecordingError as exc:
+        return [f"  (the first analogue block cannot be read: {exc})"]
+    if block is None:
+        return ["  (no analogue block)"]
+    md = rec.metadata
+    found = {**{r: v for r, v in (md.get("sensors", {}).get("adc", {}) or {}).items() if isinstance(v, dict)},
+             **(md.get("csv", {}).get("analog", {}) or {})}
+    stored = "int16 codes" if block.codes.dtype.kind == "i" else f"{block.codes.dtype.name} samples"
+    source = md.get("source", {})
+    default = f"as the source wrote it ({source.get('name', '?') if isinstance(source, dict) else source})"
+    lines = []
+    for ch in block.channels:
+        src = found[ch.name].get("scaling", default) if isinstance(found.get(ch.name), dict) else default
+        lines.append(f"  {ch.name:<8} {stored}, value = (x * {ch.volts_per_code:.9g} + {ch.volts_offset:.9g}) "
+                     f"* {ch.unit_per_volt:.9g} + {ch.unit_offset:.9g} {ch.unit}; scaling: {src}")
+    return lines
+
+
+def add_recover(sub) -> None:
+    p = add_command(
+        sub, "recover", run_recover,
+        help="rewrite a cut-off or damaged recording (crash, kill -9, bad disk) whole",
+        description=(
+            "Copy every message of every intact chunk of an interrupted or damaged recording "
+            "into a new, finished file: damaged chunks (CRC mismatch, cut off, bad zstd frame) "
+            "are skipped and reported, the chunks after them kept; a damaged summary or footer "
+            "is rebuilt. The input is only read; the output must be a new file."
+        ),
+        epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
+    )
+    add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
+    add_write_options(p, "new output file", required=True, quiet=False)
+
+
+def run_recover(args) -> int:
+    from ..recording.recover import recover
+
+    report = recover(args.file, args.output, overwrite=args.overwrite)
+    state = "was already complete" if report.was_complete else "was cut off or damaged"
+    print(f"{args.file} {state}; wrote {args.output}")
+    kept = len(report.chunks) - len(report.dropped_chunks)
+    print(f"  kept {report.messages} messages ({kept} of {len(report.chunks)} chunks) up to log time "
+          f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
+          f"{report.attachments} attachments")
+    for c in report.dropped_chunks:
+        print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
+    for d in report.damage:
+        print(f"  damaged {d}")
+    if report.orphan_messages:
+        print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
+    return 0
+
+
+COMMANDS = (add_info, add_recover)
