@@ -24,10 +24,12 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
     from ..recording.info import RecordingKind
+
+_S = TypeVar("_S", bound="Source")
 
 #: Built-in source name -> "module:class", in the order the command line lists them.
 SOURCES = {
@@ -117,7 +119,7 @@ class Source:
     skip_tooth_beside_gap: bool = False
 
     @classmethod
-    def from_options(cls, *path, **options) -> Source:
+    def from_options(cls, *path: str | Path, **options: Any) -> Source:
         """Create the source from its option values (file sources get the path first).
 
         ``options`` are keyed by :attr:`Option.keyword`; every declared option is passed
@@ -126,7 +128,7 @@ class Source:
         return cls(*path, **options)
 
     @classmethod
-    def recording_stem(cls, **options) -> str:
+    def recording_stem(cls, **options: Any) -> str:
         """File name (without ``.mcap``) of a recording made with these options."""
         return f"{cls.name}_run"
 
@@ -143,7 +145,7 @@ class Source:
         declared ``kind`` and, for a tooth wheel, ``skip_tooth_beside_gap``, which
         :class:`~crankpress.recording.info.RecordingInfo` reads) and :meth:`metadata`."""
         kind = self.recording_kind()
-        head = {"name": self.name}
+        head: dict[str, str | bool] = {"name": self.name}
         if kind is not None:
             head["kind"] = kind.value
             if kind.chain == "teeth":
@@ -161,14 +163,14 @@ class Source:
     def close(self) -> None:
         """Release hardware; safe to call more than once."""
 
-    def __enter__(self):
+    def __enter__(self: _S) -> _S:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def check_source_class(cls, name: str | None = None) -> list[str]:
+def check_source_class(cls: object, name: str | None = None) -> list[str]:
     """What is wrong with a source class's declaration (empty when it follows the contract).
 
     Checks the plain-data declarations only (types and spellings); what the source
@@ -203,7 +205,8 @@ def check_source_class(cls, name: str | None = None) -> list[str]:
     return problems
 
 
-def _conflicts(cls, claimed_suffixes: dict, claimed_options: dict) -> list[str]:
+def _conflicts(cls: type[Source], claimed_suffixes: dict[str, str],
+               claimed_options: dict[str, tuple[str, Option]]) -> list[str]:
     """Suffixes and options of ``cls`` that clash with sources registered before it.
 
     Two sources may share an option (the CAN layout options, ``--duration``) when it
@@ -219,9 +222,9 @@ def _conflicts(cls, claimed_suffixes: dict, claimed_options: dict) -> list[str]:
 
 
 @functools.cache
-def _plugins() -> dict:
+def _plugins() -> dict[str, importlib.metadata.EntryPoint]:
     """Entry points of the ``crankpress.sources`` group by name (not loaded yet)."""
-    found = {}
+    found: dict[str, importlib.metadata.EntryPoint] = {}
     for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name in SOURCES:
             _warn(ep, f"the name {ep.name!r} is a built-in source")
@@ -232,12 +235,12 @@ def _plugins() -> dict:
     return found
 
 
-def _warn(ep, why: str) -> None:
+def _warn(ep: importlib.metadata.EntryPoint, why: str) -> None:
     warnings.warn(f"{ENTRY_POINT_GROUP} entry point {ep.name!r} ({ep.value}) skipped: {why}",
                   SourceWarning, stacklevel=2)
 
 
-def _load(name: str):
+def _load(name: str) -> type[Source]:
     """Import the class registered as ``name`` and check its declaration (SourceError if not usable)."""
     if name in SOURCES:
         module_name, _, class_name = SOURCES[name].partition(":")
@@ -258,10 +261,11 @@ def _load(name: str):
     problems = check_source_class(cls, name)
     if problems:
         raise SourceError(f"source {name!r} ({cls!r}) breaks the source contract: " + "; ".join(problems))
+    assert isinstance(cls, type) and issubclass(cls, Source)  # check_source_class said so
     return cls
 
 
-def source_class(name: str):
+def source_class(name: str) -> type[Source]:
     """Look up a source class by registry name, importing its module on demand."""
     if name in SOURCES or name in _plugins():
         return _load(name)
@@ -270,7 +274,7 @@ def source_class(name: str):
 
 
 @functools.cache
-def available_sources() -> dict:
+def available_sources() -> dict[str, type[Source]]:
     """Every usable source, name -> class: the built-ins, then the entry points by name.
 
     A built-in whose optional module cannot be imported is left out silently (asking for
@@ -278,7 +282,9 @@ def available_sources() -> dict:
     the contract or clashes with an earlier source (suffix, option) is left out with a
     :class:`SourceWarning` naming it.
     """
-    out, suffixes, options = {}, {}, {}
+    out: dict[str, type[Source]] = {}
+    suffixes: dict[str, str] = {}
+    options: dict[str, tuple[str, Option]] = {}
     for name in [*SOURCES, *sorted(_plugins())]:
         try:
             cls = _load(name)
@@ -303,7 +309,7 @@ def refresh_sources() -> None:
     available_sources.cache_clear()
 
 
-def source_for_file(path):
+def source_for_file(path: str | Path) -> type[Source]:
     """The source class that imports ``path``, chosen by its suffix (case-insensitive)."""
     suffix = Path(path).suffix.lower()
     by_suffix = {s: cls for cls in available_sources().values() for s in cls.suffixes}

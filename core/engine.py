@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from crankpress.conventions import FIRING_TDC_DEG, PA_PER_BAR
 
@@ -58,7 +59,7 @@ class EngineGeometry:
     n_cylinders: int = 3
     firing_tdc_deg: tuple = FIRING_TDC_DEG
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if len(self.firing_tdc_deg) != self.n_cylinders:
             raise ValueError(
                 f"firing_tdc_deg has {len(self.firing_tdc_deg)} entries, "
@@ -101,21 +102,21 @@ class EngineGeometry:
         return self.swept_volume_m3 / (self.compression_ratio - 1.0)
 
     # ---- kinematics (vectorised) ---------------------------------------------------
-    def piston_position_m(self, theta_local_deg) -> np.ndarray:
+    def piston_position_m(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Piston displacement from TDC ``x(theta)``, m."""
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, l, lam = self.crank_radius_m, self.conrod_m, self.lambda_ratio
         s = np.sin(th)
         return r * (1.0 - np.cos(th)) + l * (1.0 - np.sqrt(1.0 - (lam * s) ** 2))
 
-    def dx_dtheta_m_per_rad(self, theta_local_deg) -> np.ndarray:
+    def dx_dtheta_m_per_rad(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Piston displacement derivative ``dx/dtheta``, m per rad of crank."""
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, lam = self.crank_radius_m, self.lambda_ratio
         s, c = np.sin(th), np.cos(th)
         return r * s * (1.0 + lam * c / np.sqrt(1.0 - (lam * s) ** 2))
 
-    def d2x_dtheta2_m_per_rad2(self, theta_local_deg) -> np.ndarray:
+    def d2x_dtheta2_m_per_rad2(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Second derivative ``d2x/dtheta2``, m per rad^2 (for ``dJ/dtheta``)."""
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, lam = self.crank_radius_m, self.lambda_ratio
@@ -124,17 +125,17 @@ class EngineGeometry:
         u = s * c
         return r * c + r * lam * (np.cos(2.0 * th) / q + lam**2 * u**2 / q**3)
 
-    def cylinder_volume_m3(self, theta_local_deg) -> np.ndarray:
+    def cylinder_volume_m3(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Cylinder volume ``V(theta) = V_c + A x(theta)``, m^3."""
         return self.clearance_volume_m3 + self.piston_area_m2 * self.piston_position_m(
             theta_local_deg
         )
 
-    def dvolume_dtheta_m3_per_rad(self, theta_local_deg) -> np.ndarray:
+    def dvolume_dtheta_m3_per_rad(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Volume derivative ``dV/dtheta = A dx/dtheta``, m^3 per rad."""
         return self.piston_area_m2 * self.dx_dtheta_m_per_rad(theta_local_deg)
 
-    def gas_torque_nm(self, p_bar_minus_crankcase, theta_local_deg) -> np.ndarray:
+    def gas_torque_nm(self, p_bar_minus_crankcase: ArrayLike, theta_local_deg: ArrayLike) -> np.ndarray:
         """Crank torque of one cylinder's gas force, N m.
 
         Parameters
@@ -154,7 +155,7 @@ class EngineGeometry:
         )
         return force_n * self.dx_dtheta_m_per_rad(theta_local_deg)
 
-    def reciprocating_inertia_kg_m2(self, theta_deg, mass_kg: float) -> np.ndarray:
+    def reciprocating_inertia_kg_m2(self, theta_deg: ArrayLike, mass_kg: float) -> np.ndarray:
         """Equivalent inertia of the reciprocating masses of all cylinders, kg m^2.
 
         ``sum_c m (dx_c/dtheta)^2`` at crank angle ``theta_deg`` (convention frame).

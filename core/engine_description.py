@@ -18,8 +18,10 @@ import enum
 import math
 import re
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +47,7 @@ class EngineSource(enum.Enum):
     DEFAULT = "built-in default"  #: nothing described the engine
 
 
-def index_angle_deg(tdc_offset_deg: float | None, cylinder_tdc_offset_deg) -> float:
+def index_angle_deg(tdc_offset_deg: float | None, cylinder_tdc_offset_deg: Sequence[float] | None) -> float:
     """Where the index edge (or reference tooth) lies in the convention frame, deg:
     ``tdc_offset_deg`` (0 when None) minus the correction of cylinder 1 (0 when None), so
     that 0 deg is the corrected firing TDC of cylinder 1."""
@@ -53,7 +55,8 @@ def index_angle_deg(tdc_offset_deg: float | None, cylinder_tdc_offset_deg) -> fl
     return float((tdc_offset_deg or 0.0) - corr0)
 
 
-def corrected_firing_tdc_deg(firing_tdc_deg, cylinder_tdc_offset_deg) -> tuple:
+def corrected_firing_tdc_deg(firing_tdc_deg: Sequence[float],
+                             cylinder_tdc_offset_deg: Sequence[float] | None) -> tuple[float, ...]:
     """Every cylinder's firing TDC with its correction, relative to the corrected firing TDC
     of cylinder 1, deg (``firing_tdc_deg`` unchanged when the corrections are None)."""
     if cylinder_tdc_offset_deg is None:
@@ -87,7 +90,7 @@ class EngineFileError(ValueError):
     the file, the table and the key and says what is valid."""
 
 
-def firing_order_to_tdc_deg(firing_order) -> tuple:
+def firing_order_to_tdc_deg(firing_order: Iterable[int]) -> tuple[float, ...]:
     """Firing TDC of each cylinder (cylinder 1 first), deg, from a firing order.
 
     The cylinder at position ``i`` of the firing order fires at ``720 i / n`` deg; the
@@ -110,7 +113,8 @@ def firing_order_to_tdc_deg(firing_order) -> tuple:
     return tuple(tdc)
 
 
-def _number(where: str, key: str, value, *, lo=None, hi=None, lo_open=True, hi_open=True, integer=False):
+def _number(where: str, key: str, value: Any, *, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = True, hi_open: bool = True, integer: bool = False) -> Any:
     ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
     if isinstance(value, bool) or not ok_type or not math.isfinite(value):
         kind = "a whole number" if integer else "a number"
@@ -124,7 +128,7 @@ def _number(where: str, key: str, value, *, lo=None, hi=None, lo_open=True, hi_o
     return int(value) if integer else float(value)
 
 
-def _table(where: str, data, allowed) -> dict:
+def _table(where: str, data: Any, allowed: Sequence[str]) -> dict:
     if not isinstance(data, dict):
         raise EngineFileError(f"{where} must be a table")
     unknown = sorted(set(data) - set(allowed))
@@ -133,7 +137,7 @@ def _table(where: str, data, allowed) -> dict:
     return data
 
 
-def _number_list(where: str, key: str, value, n: int) -> list:
+def _number_list(where: str, key: str, value: Any, n: int) -> list:
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise EngineFileError(f"{where}: {key} = {value!r} must be a list of {n} numbers (one per cylinder)")
     return [_number(where, f"{key}[{i}]", v) for i, v in enumerate(value)]
@@ -189,7 +193,7 @@ class EngineDescription:
     origin: str = DEFAULT_ORIGIN
     source: EngineSource = field(default=EngineSource.DEFAULT, compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n = self.geometry.n_cylinders
         corr = self.cylinder_tdc_offset_deg
         corr = (0.0,) * n if corr is None else tuple(float(v) for v in corr)
@@ -397,7 +401,7 @@ def _toml_str(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def _toml_value(v) -> str:
+def _toml_value(v: object) -> str:
     if isinstance(v, str):
         return _toml_str(v)
     if isinstance(v, bool):
@@ -407,7 +411,7 @@ def _toml_value(v) -> str:
     return str(v)
 
 
-def _encoder(where: str, t) -> dict:
+def _encoder(where: str, t: Any) -> dict:
     t = _table(where, t, _ENCODER_KEYS)
     if "ppr" in t and ("teeth" in t or "missing" in t):
         raise EngineFileError(f"{where}: give ppr (an encoder) or teeth and missing (a tooth wheel), not both")
@@ -421,7 +425,7 @@ def _encoder(where: str, t) -> dict:
     return {"teeth": teeth, "missing": missing}
 
 
-def _pegging(where: str, t) -> dict:
+def _pegging(where: str, t: Any) -> dict:
     t = dict(_table(where, t, _PEGGING_KEYS))
     method = t.get("method", "auto")
     if method not in PEGGING_METHODS:
@@ -434,7 +438,7 @@ def _pegging(where: str, t) -> dict:
     return t
 
 
-def _sensors(where: str, t) -> dict:
+def _sensors(where: str, t: Any) -> dict:
     t = _table(where, t, tuple(t) if isinstance(t, dict) else ())
     out = {}
     for ch, st in t.items():
@@ -450,7 +454,7 @@ def _sensors(where: str, t) -> dict:
     return out
 
 
-def _operating_point(where: str, t) -> dict:
+def _operating_point(where: str, t: Any) -> dict:
     t = dict(_table(where, t, _OPERATING_KEYS))
     if "speed_rpm" in t:
         t["speed_rpm"] = _number(where, "speed_rpm", t["speed_rpm"], lo=0.0)
@@ -461,7 +465,7 @@ def _operating_point(where: str, t) -> dict:
     return t
 
 
-def load_engine(path) -> EngineDescription:
+def load_engine(path: str | Path) -> EngineDescription:
     """Read and validate an engine description (TOML, docs/engine.md).
 
     Raises

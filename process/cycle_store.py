@@ -17,7 +17,7 @@ import numpy as np
 from ..conventions import FIRING_TDC_DEG
 from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS
-from .pressure import AngleTrace
+from .pressure import AngleTrace, FineStore
 from .state import evolve
 
 
@@ -229,7 +229,7 @@ def _put_rows(store, store_t, row, gap, vals, t):
         dst_t[i] = t[i]
 
 
-def adopt_fine_store(buf: GridBuffer, fs) -> GridBuffer | None:
+def adopt_fine_store(buf: GridBuffer, fs: FineStore) -> GridBuffer | None:
     """``buf`` extended to the end of the pressure stage's fine store ``fs`` (a
     :class:`~crankpress.process.pressure.FineStore`) by referring to it, without copying;
     ``None`` when ``fs`` does not hold all of ``buf``'s rows (then the traces are copied).

@@ -10,7 +10,9 @@ cylinder (:attr:`CycleSet.cylinders`); cylinders without a pressure channel are 
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -67,7 +69,7 @@ class CycleSet:
     cylinders: tuple = ()
     engine: EngineDescription = None  # type: ignore[assignment]  # None: parsed from the metadata in __post_init__
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.engine is None:
             from ..recording.info import RecordingInfo
 
@@ -99,7 +101,7 @@ class CycleSet:
     def step_deg(self) -> float:
         return float(self.theta_deg[0, 1] - self.theta_deg[0, 0])
 
-    def with_engine(self, engine, note: str) -> CycleSet:
+    def with_engine(self, engine: EngineDescription, note: str) -> CycleSet:
         """The same cycles described by another engine (e.g. an ``--engine`` file): its
         ``engine`` metadata replaced and ``note`` as the provenance of the engine."""
         prov = {**self.metadata.get("provenance", {}), "engine": note}
@@ -141,10 +143,15 @@ class CycleSet:
                          for i in range(len(self))]) if len(self) else np.zeros((0, self.theta_deg.shape[1]))
 
 
-def cycle_set(derived_blocks, metadata: dict | None = None, engine: EngineDescription | None = None) -> CycleSet:
+def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
+              engine: EngineDescription | None = None) -> CycleSet:
     """Assemble a :class:`CycleSet` from derived blocks (as yielded by the pipeline), with the
     recording's ``metadata`` and its ``engine`` (default: parsed from ``metadata``)."""
-    kin, pressure, merged, metric_rows, dropped = [], {}, {}, {}, []
+    kin: list[B.Kinematics] = []
+    pressure: dict[int, B.CylinderPressure] = {}
+    merged: dict[int, B.MergedPressure] = {}
+    metric_rows: dict[int, dict[int, B.CycleMetrics]] = {}
+    dropped: list[tuple[int, str]] = []
     for b in derived_blocks:
         if isinstance(b, B.Kinematics):
             kin.append(b)
@@ -206,11 +213,11 @@ def cycle_set(derived_blocks, metadata: dict | None = None, engine: EngineDescri
         metadata=dict(metadata or {}),
         time_s=np.array([r[6] for r in rows]),
         cylinders=cylinders,
-        engine=engine,
+        engine=engine,  # type: ignore[arg-type]  # None: __post_init__ parses it from the metadata
     )
 
 
-def _indicated(recorded, metric_rows: dict, n_cyl: int) -> tuple:
+def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) -> tuple:
     """Engine cylinders of the pressure columns: the provenance's ``indicated_cylinders``,
     else the cylinders of the metrics when they are as many as the columns, else 1..n."""
     if recorded:
@@ -223,7 +230,7 @@ def _indicated(recorded, metric_rows: dict, n_cyl: int) -> tuple:
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
-def load_cycles(path) -> CycleSet:
+def load_cycles(path: str | Path) -> CycleSet:
     """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
     from ..recording.reader import open_recording
 

@@ -11,9 +11,11 @@ version) and the calibration table as an attachment (``encoder.json`` / ``teeth.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from pathlib import Path
 
 from .. import __version__
+from ..recording.blocks import Block
 from ..recording.recorder import Recorder
 from .pipeline import PipelineConfig
 
@@ -31,7 +33,7 @@ _NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nomi
 _ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json"}
 
 
-def sha256_of(path, chunk: int = 1 << 20) -> str:
+def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
     """SHA-256 of a file (hex), read in ``chunk``-byte pieces."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -112,9 +114,9 @@ def derived_metadata(config: PipelineConfig, *, source_metadata: dict, source_na
     return metadata, attachments
 
 
-def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_name: str,
-                 source_sha256: str | None = None, overwrite: bool = False, inputs=(),
-                 keep_partial_as=None, provenance: dict | None = None) -> Recorder:
+def open_derived(path: str | Path, config: PipelineConfig, *, source_metadata: dict, source_name: str,
+                 source_sha256: str | None = None, overwrite: bool = False, inputs: Iterable[str | Path] = (),
+                 keep_partial_as: str | Path | None = None, provenance: dict | None = None) -> Recorder:
     """Open a derived recording at ``path``, its metadata from :func:`derived_metadata`.
 
     Write the derived blocks with the recorder's ``write`` (e.g. as a
@@ -127,8 +129,8 @@ def open_derived(path, config: PipelineConfig, *, source_metadata: dict, source_
     return Recorder(path, metadata, attachments, overwrite=overwrite, inputs=inputs, keep_partial_as=keep_partial_as)
 
 
-def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadata: dict,
-                  overwrite: bool = False, provenance: dict | None = None) -> None:
+def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConfig, *, source: str | Path,
+                  source_metadata: dict, overwrite: bool = False, provenance: dict | None = None) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source``.
 
     The file appears only when complete: it is written to an exclusive temporary file
@@ -142,9 +144,9 @@ def write_derived(dst, blocks, config: PipelineConfig, *, source, source_metadat
     ValueError
         ``dst`` is ``source`` (refused even with ``overwrite``).
     """
-    source, dst = Path(source), Path(dst)
-    with open_derived(dst, config, source_metadata=source_metadata, source_name=source.name,
-                      source_sha256=sha256_of(source), overwrite=overwrite, inputs=(source,),
+    source_path, dst_path = Path(source), Path(dst)
+    with open_derived(dst_path, config, source_metadata=source_metadata, source_name=source_path.name,
+                      source_sha256=sha256_of(source_path), overwrite=overwrite, inputs=(source_path,),
                       provenance=provenance) as out:
         for d in blocks:
             out.write(d)

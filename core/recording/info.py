@@ -242,7 +242,7 @@ def read_info(path: str | Path) -> RecordingInfo:
     return info if info.path is not None else _with_path(info, path)
 
 
-def _with_path(info: RecordingInfo, path) -> RecordingInfo:
+def _with_path(info: RecordingInfo, path: str | Path) -> RecordingInfo:
     from dataclasses import replace
 
     return replace(info, path=Path(path))
