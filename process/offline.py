@@ -11,8 +11,10 @@ topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -22,9 +24,14 @@ from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
 from ..recording.output import check_output
 from ..recording.reader import open_recording
-from .coalesce import coalesce
+from .calibration import EncoderCalibration
+from .coalesce import AnalogRun, coalesce
 from .derived import pressure_provenance, write_derived
 from .pipeline import PipelineConfig, run
+from .tooth_calibration import ToothCalibration
+
+if TYPE_CHECKING:
+    from ..recording.reader import Recording
 
 RAW_TOPICS = [*ENCODER_TOPICS, ADC_TOPIC]
 #: Offline processing merges raw blocks into runs of about this many seconds.
@@ -46,7 +53,7 @@ class ProcessSummary:
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
     engine: str = ""  # the engine used and its one source (describe_engine)
 
-    def add(self, d) -> None:
+    def add(self, d: B.Block) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
         name = type(d).__name__
         self.counts[name] = self.counts.get(name, 0) + 1
@@ -74,7 +81,21 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 
-def _with_progress(blocks, bar):
+def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
+    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them.
+
+    Raises
+    ------
+    ValueError
+        A message that is not a crankpress block (names the file and the topic).
+    """
+    for topic, _, block in rec.iter_messages(topics):
+        if not isinstance(block, B.Block):
+            raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__} is not a crankpress block")
+        yield block
+
+
+def _with_progress(blocks: Iterable[B.Block | AnalogRun], bar: tqdm) -> Iterator[B.Block | AnalogRun]:
     """``blocks`` unchanged, advancing ``bar`` (seconds of data) every half second of data."""
     shown = 0.0
     for block in blocks:
@@ -86,10 +107,12 @@ def _with_progress(blocks, bar):
     bar.update(bar.total - shown)
 
 
-def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, overwrite: bool = False,
-                      progress: bool = True, listeners=(), pegging_method: str = "auto", engine=None,
-                      engine_note: str | None = None, info: RecordingInfo | None = None,
-                      **pipeline_options) -> ProcessSummary:
+def process_recording(src: str | Path, dst: str | Path, *,
+                      calibration: EncoderCalibration | ToothCalibration | None = None, step_deg: float = 1.0,
+                      overwrite: bool = False, progress: bool = True,
+                      listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
+                      engine: EngineDescription | None = None, engine_note: str | None = None,
+                      info: RecordingInfo | None = None, **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -148,7 +171,7 @@ def process_recording(src, dst, *, calibration=None, step_deg: float = 1.0, over
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]")
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    blocks = _with_progress(coalesce((b for _, _, b in rec.iter_messages(raw)), COALESCE_S), bar)
+    blocks = _with_progress(coalesce(read_blocks(rec, raw), COALESCE_S), bar)
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite,
@@ -201,7 +224,7 @@ def describe_pressure(pressure: dict) -> str:
     return f"cylinders indicated: {cyl} of {pressure['n_cylinders']}; pegging: {how}"
 
 
-def measured_speed_rpm(rec) -> float | None:
+def measured_speed_rpm(rec: Recording) -> float | None:
     """Mean crank speed of a recording, rpm, measured from its data: the 1 ppr edges of a raw
     encoder recording (revolutions over their time span) or the derived kinematics of a
     processed one; None when it has neither."""
@@ -209,17 +232,21 @@ def measured_speed_rpm(rec) -> float | None:
 
     topics = {t.topic for t in rec.topics()}
     if "/raw/encoder/rev" in topics:
-        state, first, last, n = EdgeState(), None, None, 0
-        for _, _, block in rec.iter_messages(["/raw/encoder/rev"]):
+        state, n = EdgeState(), 0
+        first: float | None = None
+        last: float | None = None
+        for block in read_blocks(rec, ["/raw/encoder/rev"]):
+            if not isinstance(block, B.CounterBlock):
+                raise ValueError(f"{rec.path}: /raw/encoder/rev holds a {type(block).__name__}, not counter blocks")
             state, edges = edges_step(state, block)
             if len(edges.ticks):
                 t = edges.seconds()
                 first = t[0] if first is None else first
                 last, n = t[-1], n + len(t)
-        if n >= 2 and last > first:
+        if n >= 2 and first is not None and last is not None and last > first:
             return 60.0 * (n - 1) / (last - first)
     if "/derived/kinematics" in topics:
-        omega = [b.omega_rad_s for _, _, b in rec.iter_messages(["/derived/kinematics"])]
+        omega = [b.omega_rad_s for b in read_blocks(rec, ["/derived/kinematics"]) if isinstance(b, B.Kinematics)]
         if omega:
             return float(np.mean(np.concatenate(omega))) * 60.0 / (2.0 * np.pi)
     return None

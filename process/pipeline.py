@@ -36,8 +36,9 @@ recording's provenance says which (:func:`~crankpress.process.derived.frame_of`)
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -47,12 +48,13 @@ from ..recording import blocks as B
 from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, RecordingInfo
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
+from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
-from .pressure import PressureConfig, pressure_init, pressure_step
-from .revolutions import RevolutionState, revolutions_step
+from .pressure import PressureConfig, PressureState, pressure_init, pressure_step
+from .revolutions import Revolutions, RevolutionState, revolutions_step
 from .state import evolve
 from .teeth import TeethState, teeth_init, teeth_step
 from .tooth_calibration import ToothCalibration
@@ -137,8 +139,9 @@ class PipelineConfig:
     manifold: bool = True
 
     @classmethod
-    def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None, calibration=None,
-                      **overrides) -> PipelineConfig:
+    def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None,
+                      calibration: EncoderCalibration | ToothCalibration | None = None,
+                      **overrides: Any) -> PipelineConfig:
         """The chain's settings for a recording: the one constructor every command uses.
 
         From ``info``: the chain's configuration (its declared kind), the engine (``engine``,
@@ -173,9 +176,10 @@ class PipelineConfig:
         method = overrides.pop("pegging_method", "auto")
         if method == "auto" and peg.get("method"):
             method = peg["method"]
-        fields = {"kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
-                  "tdc_offset_deg": desc.tdc_offset_deg, "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
-                  "counters": counter_origin_from_metadata(info.metadata)}
+        fields: dict[str, Any] = {
+            "kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
+            "tdc_offset_deg": desc.tdc_offset_deg, "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
+            "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
@@ -188,7 +192,7 @@ class PipelineConfig:
                 raise PressureChannelError(f"{info.name}: {e}") from None
         return cfg
 
-    def with_channels(self, channels) -> PipelineConfig:
+    def with_channels(self, channels: Iterable[str]) -> PipelineConfig:
         """This config with the pressure and cycle settings for the recorded analogue
         ``channels``: every ``p_cyl<N>`` in cylinder order (the indicated cylinders, any
         subset of the engine's), ``p_man`` if present, and the pegging method resolved
@@ -239,7 +243,7 @@ class PipelineConfig:
                             polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
                             geometry=self.geometry, cylinders=self.cylinders)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
         frame_shift_deg(self.tdc_offset_deg)  # a finite angle or None
@@ -262,6 +266,32 @@ class PipelineConfig:
         """Corrected firing TDC of every cylinder in the convention frame, deg."""
         return corrected_firing_tdc_deg(self.geometry.firing_tdc_deg, self.cylinder_tdc_offset_deg)
 
+    def encoder_calibration(self) -> EncoderCalibration | None:
+        """:attr:`calibration` as the encoder path takes it.
+
+        Raises
+        ------
+        TypeError
+            It is a tooth calibration (a table of the other path).
+        """
+        if isinstance(self.calibration, ToothCalibration):
+            raise TypeError(f"the encoder path takes an encoder calibration, not a tooth calibration "
+                            f"({self.calibration.source})")
+        return self.calibration
+
+    def tooth_calibration(self) -> ToothCalibration | None:
+        """:attr:`calibration` as the tooth path takes it.
+
+        Raises
+        ------
+        TypeError
+            It is an encoder calibration (a table of the other path).
+        """
+        if isinstance(self.calibration, EncoderCalibration):
+            raise TypeError(f"the tooth path takes a tooth calibration, not an encoder calibration "
+                            f"({self.calibration.source})")
+        return self.calibration
+
 
 @dataclass(frozen=True)
 class PipelineState:
@@ -269,15 +299,16 @@ class PipelineState:
     edges: EdgeState
     revs: RevolutionState
     kin: KinematicsState | None  # tooth path: None until the first ToothBlock tells the wheel
-    pressure: object | None
-    cycles: object | None
+    pressure: PressureState | None
+    cycles: CyclesState | None
     held: tuple = ()  # CrankGrid pieces waiting for the firing TDC
     reported_excluded: int = 0
     teeth: TeethState | None = None
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
 
 
-def _pressure_stages(cfg: PipelineConfig, calibration, timebase_hz: float):
+def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
+                     timebase_hz: float) -> tuple[PressureState, CyclesState]:
     pcfg = cfg.pressure_config()
     cyc_cfg = cfg.cycles_config()
     return pressure_init(calibration, pcfg, timebase_hz), cycles_init(cyc_cfg, pcfg.fine_step_deg, pcfg.grid_step_deg)
@@ -291,8 +322,9 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
         if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
         return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles)
-    ppr = cfg.calibration.ppr if cfg.calibration is not None else 360
-    marks = _marks_in_frame(cfg.calibration, ppr, cfg.index_angle_deg)
+    cal = cfg.encoder_calibration()
+    ppr = cal.ppr if cal is not None else 360
+    marks = _marks_in_frame(cal, ppr, cfg.index_angle_deg)
     kin = kinematics_init(marks, ppr=ppr, step_deg=cfg.step_deg, timebase_hz=timebase_hz)
     if cfg.with_pressure:
         pressure, cycles = _pressure_stages(cfg, marks, timebase_hz)
@@ -329,7 +361,7 @@ def _release_kinematics(state: PipelineState, new: list, out: list) -> PipelineS
     return evolve(state, held=())
 
 
-def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
+def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
     cfg = state.config
     for ec in cyc_out.engine_cycles:
         t0 = float(ec.t_s[0])
@@ -348,10 +380,11 @@ def _cycle_outputs(state: PipelineState, cyc_out, out: list) -> None:
                             {"cycle": str(sk.cycle), "cylinder": str(sk.cylinder)}))
 
 
-def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
+def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, list]:
     """Feed one raw block; return the new state and the derived blocks now complete."""
     out: list = []
-    changes = {}
+    changes: dict[str, Any] = {}
+    item: B.AnalogBlock | AnalogRun | Revolutions
     if state.config.kind == "teeth":
         if isinstance(block, B.ToothBlock):
             state, item, grids = _tooth_step(state, block, out)
@@ -373,6 +406,7 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
                 out.append(B.Marker(float(revs.start_ticks[where[r]] / edges.timebase_hz),
                                     "excluded_revolution", f"revolution {r}: {reason}", "/raw/encoder/deg",
                                     {"revolution": str(r)}))
+        assert state.kin is not None  # the encoder path's kinematics start in pipeline_init
         kin_state, grids = kinematics_step(state.kin, revs)
         changes["kin"] = kin_state
         item = revs
@@ -384,6 +418,7 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
         p_state, p_out = pressure_step(state.pressure, item)
         changes["pressure"] = p_state
         if p_out.fine:
+            assert state.cycles is not None  # started with the pressure stage
             c_state, c_out = cycles_step(state.cycles, p_out)
             changes["cycles"] = c_state
             state = evolve(state, **changes)
@@ -396,14 +431,15 @@ def pipeline_step(state: PipelineState, block) -> tuple[PipelineState, list]:
     return state, out
 
 
-def _tooth_step(state: PipelineState, block: B.ToothBlock, out: list):
+def _tooth_step(state: PipelineState, block: B.ToothBlock,
+                out: list) -> tuple[PipelineState, Revolutions, list[CrankGrid]]:
     """The teeth stage and kinematics of the tooth path: (state, revolutions on the ADC
     time base, new kinematics grids); the excluded revolutions' markers go to ``out``."""
     cfg = state.config
     teeth_state, kin, origin = state.teeth, state.kin, state.tooth_origin
     if teeth_state is None:
         teeth_state = teeth_init(block.teeth, block.missing)
-        table = tooth_mark_table(cfg.calibration, block.teeth, block.missing,
+        table = tooth_mark_table(cfg.tooth_calibration(), block.teeth, block.missing,
                                  None if cfg.tdc_offset_deg is None else cfg.index_angle_deg)
         if cfg.skip_tooth_beside_gap:  # no node for it: Revolutions.runs drops marks without an angle
             table = EncoderCalibration(mark_deg=np.where(np.arange(table.ppr) == table.ppr - 1, np.nan,
@@ -419,6 +455,7 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock, out: list):
     out.extend(B.Marker(block.time_s, "excluded_revolution", f"revolution {r}: {reason}",
                         f"/raw/teeth/{block.channel}", {"revolution": str(r)}) for r, reason in revs.reasons)
     revs = on_adc_time_base(revs, origin or 0)
+    assert kin is not None  # started at the first ToothBlock above
     kin, grids = kinematics_step(kin, revs)
     return evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin), revs, grids
 
@@ -435,16 +472,19 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=c_state)
         _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
-        if state.config.kind == "encoder" or state.pressure.col:  # (no samples at all: a wheel alone)
+        if state.config.kind == "encoder" or (state.pressure is not None and state.pressure.col):
+            # (no samples at all: a wheel alone)
             out.append(B.Marker(0.0, "no_firing_tdc",
                                 "the firing TDC was never decided; kinematics left in the trigger frame",
                                 "/derived/kinematics"))
+        assert state.cycles is not None  # _phase is None only with the cycle stage
         state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out
 
 
-def run(blocks: Iterable, config: PipelineConfig | None = None, listeners=()) -> Iterator:
+def run(blocks: Iterable[object], config: PipelineConfig | None = None,
+        listeners: Sequence[Callable[[B.Block], object]] = ()) -> Iterator[B.Block]:
     """Run the chain over raw blocks, yielding the derived blocks as they complete.
 
     The one driver of the chain (offline; :class:`LivePipeline` is its push form).
@@ -470,7 +510,7 @@ def run(blocks: Iterable, config: PipelineConfig | None = None, listeners=()) ->
     yield from _emit(out, listeners)
 
 
-def _emit(out: list, listeners) -> list:
+def _emit(out: list, listeners: Sequence[Callable[[B.Block], object]]) -> list:
     for d in out:
         for listener in listeners:
             listener(d)
@@ -496,7 +536,7 @@ class LivePipeline:
         Derived blocks handed on so far, by type name.
     """
 
-    def __init__(self, config: PipelineConfig, sinks=()):
+    def __init__(self, config: PipelineConfig, sinks: Iterable[Callable[[B.Block], object]] = ()) -> None:
         self.state = pipeline_init(config)
         self.sinks = list(sinks)
         self.counts: dict[str, int] = {}
@@ -506,7 +546,7 @@ class LivePipeline:
             name = type(d).__name__
             self.counts[name] = self.counts.get(name, 0) + 1
 
-    def __call__(self, block) -> None:
+    def __call__(self, block: object) -> None:
         """Feed one raw block (the recorder calls this for every block it writes)."""
         self.state, out = pipeline_step(self.state, block)
         self._hand_on(out)

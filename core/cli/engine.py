@@ -3,21 +3,26 @@ that import, record, process, train, evaluate and predict share (docs/engine.md)
 
 from __future__ import annotations
 
+import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from .options import add_command, add_input, add_output, add_overwrite
+
+if TYPE_CHECKING:
+    from ..engine_description import EngineDescription
 
 __all__ = ["add_engine_config", "add_engine_option", "engine_override", "resolve_for", "test_point_section"]
 
 
-def add_engine_option(parser, what: str = "the recording's engine metadata") -> None:
+def add_engine_option(parser: argparse._ActionsContainer, what: str = "the recording's engine metadata") -> None:
     """``--engine ENGINE.toml``: an engine description that overrides ``what``."""
     add_input(parser, "--engine", expects="an engine description .toml (from `crankpress engine-config`)",
               help=f"engine description (TOML, docs/engine.md; `crankpress engine-config` writes one); "
                    f"overrides {what}")
 
 
-def engine_override(args):
+def engine_override(args: argparse.Namespace) -> EngineDescription | None:
     """The :class:`~crankpress.engine_description.EngineDescription` of ``--engine`` (None when not given)."""
     from ..engine_description import load_engine
 
@@ -25,7 +30,8 @@ def engine_override(args):
     return load_engine(path) if path is not None else None
 
 
-def resolve_for(metadata: dict, override=None, *, warn: bool = True):
+def resolve_for(metadata: dict, override: EngineDescription | None = None, *,
+                warn: bool = True) -> tuple[EngineDescription, str]:
     """The engine to use for a recording's metadata and its provenance note (``override`` >
     the recording's :class:`~crankpress.recording.info.RecordingInfo` engine > the defaults);
     with ``warn``, one stderr line when nothing describes the engine (:func:`warn_default_engine`)."""
@@ -39,7 +45,7 @@ def resolve_for(metadata: dict, override=None, *, warn: bool = True):
     return desc, engine_provenance(info, override)
 
 
-def warn_default_engine(desc) -> None:
+def warn_default_engine(desc: EngineDescription) -> None:
     """One stderr line when ``desc`` is the built-in default (naming the defaults used)."""
     from ..engine_description import default_engine_warning
 
@@ -47,7 +53,8 @@ def warn_default_engine(desc) -> None:
         print(default_engine_warning(desc), file=sys.stderr)
 
 
-def test_point_section(desc, speed_rpm=None, load_nm=None) -> dict | None:
+def test_point_section(desc: EngineDescription | None, speed_rpm: float | None = None,
+                       load_nm: float | None = None) -> dict | None:
     """The ``test_point`` metadata section of an imported or hardware recording: ``--rpm`` /
     ``--load`` first, then the description's ``[operating_point]``; None when neither says."""
     op = dict(desc.operating_point) if desc is not None else {}
@@ -62,7 +69,7 @@ def test_point_section(desc, speed_rpm=None, load_nm=None) -> dict | None:
     return tp
 
 
-def add_engine_config(sub) -> None:
+def add_engine_config(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "engine-config", run_engine_config,
         help="write the default engine description (TOML) to edit for your engine",
@@ -81,7 +88,7 @@ def add_engine_config(sub) -> None:
     add_overwrite(p)
 
 
-def run_engine_config(args) -> int:
+def run_engine_config(args: argparse.Namespace) -> int:
     from ..engine_description import EngineDescription
 
     text = EngineDescription().to_toml()

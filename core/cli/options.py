@@ -54,7 +54,7 @@ def add_command(sub: argparse._SubParsersAction, name: str, run: Callable[[argpa
     return p
 
 
-def add_input(parser: argparse.ArgumentParser, *flags: str, expects: str, **kwargs: Any) -> argparse.Action:
+def add_input(parser: argparse._ActionsContainer, *flags: str, expects: str, **kwargs: Any) -> argparse.Action:
     """A file the command reads (``type=Path``); ``expects`` says what it must be ("a .mcap
     recording"). :func:`check_inputs` refuses a missing, empty or folder path before the
     command starts, naming the file (and option) and what was expected."""

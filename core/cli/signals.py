@@ -7,11 +7,18 @@ import contextlib
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ..acquire.capture import RecordSummary
+    from ..acquire.sources import Source
 
 
 @contextlib.contextmanager
-def signals_end_recording():
+def signals_end_recording() -> Iterator[None]:
     """SIGINT, SIGTERM and SIGHUP end a recording like Ctrl-C while inside.
 
     The first signal asks :func:`~crankpress.acquire.capture.record` to stop after the block
@@ -23,10 +30,10 @@ def signals_end_recording():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired = []
+    fired: list[int] = []
     clear_stop_request()
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None) -> None:
         fired.append(signum)
         if len(fired) == 1:
             request_stop(signal.Signals(signum).name)
@@ -43,7 +50,7 @@ def signals_end_recording():
         clear_stop_request()
 
 
-def record_interruptible(source, out, **kwargs):
+def record_interruptible(source: Source, out: str | Path, **kwargs: Any) -> tuple[RecordSummary, str | None]:
     """``record(...)`` under :func:`signals_end_recording`; returns ``(summary, signal name or None)``."""
     from ..acquire.capture import record
 
@@ -57,7 +64,7 @@ def record_interruptible(source, out, **kwargs):
         return summary, summary.interrupted
 
 
-def say_interrupted(out: Path, summary, stopped: str | None) -> int:
+def say_interrupted(out: Path, summary: RecordSummary, stopped: str | None) -> int:
     """Exit status of a recording command: 0, or 130 (after one stderr line) when it was
     ended early by Ctrl-C, SIGTERM or SIGHUP (all alike: 128 + SIGINT)."""
     if stopped is None:
