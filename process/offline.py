@@ -95,6 +95,20 @@ def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
         yield block
 
 
+def read_counter_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.CounterBlock]:
+    """The counter blocks (encoder edges) of ``topics`` of ``rec`` in file order.
+
+    Raises
+    ------
+    ValueError
+        Another kind of block on them (names the file and the topic).
+    """
+    for topic, _, block in rec.iter_messages(topics):
+        if not isinstance(block, B.CounterBlock):
+            raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__}, expected counter blocks")
+        yield block
+
+
 def _with_progress(blocks: Iterable[B.Block | AnalogRun], bar: tqdm) -> Iterator[B.Block | AnalogRun]:
     """``blocks`` unchanged, advancing ``bar`` (seconds of data) every half second of data."""
     shown = 0.0
@@ -235,9 +249,7 @@ def measured_speed_rpm(rec: Recording) -> float | None:
         state, n = EdgeState(), 0
         first: float | None = None
         last: float | None = None
-        for block in read_blocks(rec, ["/raw/encoder/rev"]):
-            if not isinstance(block, B.CounterBlock):
-                raise ValueError(f"{rec.path}: /raw/encoder/rev holds a {type(block).__name__}, not counter blocks")
+        for block in read_counter_blocks(rec, ["/raw/encoder/rev"]):
             state, edges = edges_step(state, block)
             if len(edges.ticks):
                 t = edges.seconds()

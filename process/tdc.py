@@ -32,13 +32,21 @@ show a heat release (a fired cycle) or a peak far from TDC, or when the fit fail
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..conventions import CYCLE_DEG
 from ..engine import EngineGeometry
+
+if TYPE_CHECKING:
+    from ..engine_description import EngineDescription
+    from ..recording.blocks import CylinderPressure
+    from .calibration import EncoderCalibration
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
            "find_tdc_offset", "rejection_groups", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
@@ -116,14 +124,14 @@ class TdcResult:
 
 
 # ---- one cylinder-cycle -------------------------------------------------------------------
-def _peak_angle(x_deg, p, centre_deg: float):
+def _peak_angle(x_deg: np.ndarray, p: np.ndarray, centre_deg: float) -> float:
     """Angle of the maximum: vertex of the least-squares parabola over ``centre +- PEAK_HALF_WIDTH_DEG``."""
     sel = np.abs(x_deg - centre_deg) <= PEAK_HALF_WIDTH_DEG + 1e-9
     c2, c1, _ = np.polyfit(x_deg[sel] - centre_deg, p[sel], 2)
     return float(centre_deg - 0.5 * c1 / c2) if c2 < 0 else math.nan
 
 
-def _symmetry_axis(x_deg, p):
+def _symmetry_axis(x_deg: np.ndarray, p: np.ndarray) -> float:
     """Mean midpoint of the equal-pressure angle pairs over SYMMETRY_LEVELS of the peak, deg."""
     i = int(np.argmax(p))
     pmax = p[i]
@@ -144,7 +152,7 @@ def _symmetry_axis(x_deg, p):
     return float(np.mean(mids))
 
 
-def _cumtrapz(y, dx):
+def _cumtrapz(y: np.ndarray, dx: float) -> np.ndarray:
     out = np.zeros_like(y)
     np.cumsum(0.5 * (y[1:] + y[:-1]) * dx, out=out[1:])
     return out
@@ -153,14 +161,15 @@ def _cumtrapz(y, dx):
 class _Fit:
     """Least-squares single-zone motored model of one trace, for a trial TDC position."""
 
-    def __init__(self, geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float, v_ref_m3: float):
+    def __init__(self, geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, p_ref_bar: float,
+                 v_ref_m3: float) -> None:
         self.geom, self.x, self.p = geom, x_deg, p_bar
         self.lnp = np.log(p_bar)
         self.w = p_bar / p_bar.max()
         self.pv_ref = p_ref_bar * v_ref_m3
         self.dx = math.radians(float(x_deg[1] - x_deg[0]))
 
-    def basis(self, d_deg: float):
+    def basis(self, d_deg: float) -> np.ndarray:
         g = self.geom
         v = g.cylinder_volume_m3(self.x - d_deg)
         t = T_REF_K * self.p * v / self.pv_ref
@@ -173,13 +182,13 @@ class _Fit:
                 -_cumtrapz(heat, self.dx), -_cumtrapz(leak, self.dx)]
         return np.stack(cols, axis=1)
 
-    def solve(self, d_deg: float):
+    def solve(self, d_deg: float) -> tuple[np.ndarray, np.ndarray, float]:
         a = self.basis(d_deg)
         coef, *_ = np.linalg.lstsq(a * self.w[:, None], self.lnp * self.w, rcond=None)
         model = a @ coef
         return coef, model, float(np.sum((self.w * (self.lnp - model)) ** 2))
 
-    def best(self, guess_deg: float):
+    def best(self, guess_deg: float) -> float | None:
         """TDC position minimising the residual, searched from 1.5 deg before to 3 deg after ``guess_deg``."""
         grid = guess_deg + np.arange(-1.5, 3.0 + 1e-9, 0.5)  # losses put the axis before TDC
         rss = [self.solve(d)[2] for d in grid]
@@ -191,7 +200,7 @@ class _Fit:
         return float(res.x)
 
 
-def _heat_fraction(geom, x_deg, p_bar, gamma=1.33):
+def _heat_fraction(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, gamma: float = 1.33) -> float:
     """Apparent heat release over -40..+80 deg over the compression work -120..0 (fired > 0.15)."""
     v = geom.cylinder_volume_m3(x_deg)
     dv, dp = np.diff(v), np.diff(p_bar)
@@ -202,7 +211,8 @@ def _heat_fraction(geom, x_deg, p_bar, gamma=1.33):
     return float(np.sum(dq[(xm >= -40.0) & (xm <= 80.0)]) / comp)
 
 
-def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float):
+def analyse_cylinder_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray,
+                           p_ref_bar: float) -> dict[str, float] | str:
     """TDC position of one motored trace by both methods, or the reason it cannot be used.
 
     Parameters
@@ -259,9 +269,9 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg, p_bar, p_ref_bar: float)
 
 
 # ---- a whole processed recording ------------------------------------------------------------
-def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar, *,
+def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                       processing_offset_deg: float = 0.0, expected_offset_deg: float | None = None,
-                      cylinders=None) -> TdcResult:
+                      cylinders: Sequence[int] | None = None) -> TdcResult:
     """Offsets of every usable cylinder-cycle of a continuous pressure record.
 
     Parameters
@@ -282,15 +292,15 @@ def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p
         1-based cylinder of each column (default 1..n_cylinders).
     """
     n, n_col = p_bar.shape
-    cylinders = list(cylinders or range(1, n_col + 1))
+    cyls = list(cylinders or range(1, n_col + 1))
     expected = processing_offset_deg if expected_offset_deg is None else float(expected_offset_deg)
     shift = processing_offset_deg - expected  # expected TDC position after the nominal one, processing frame
     lo_deg, hi_deg = first_index * step_deg, (first_index + n - 1) * step_deg
     half = int(round(180.0 / step_deg))
     names = ("thermodynamic", "symmetry_raw", "symmetry", "loss_angle")
-    per = {k: {c: [] for c in cylinders} for k in names}
-    rejected = []
-    for col, cyl in enumerate(cylinders):
+    per: dict[str, dict[int, list[float]]] = {k: {c: [] for c in cyls} for k in names}
+    rejected: list[tuple[int, int, str]] = []
+    for col, cyl in enumerate(cyls):
         tdc0 = geom.firing_tdc_deg[cyl - 1] + shift
         k_first = math.ceil((lo_deg + 180.0 - tdc0) / CYCLE_DEG)
         k_last = math.floor((hi_deg - 180.0 - tdc0) / CYCLE_DEG)
@@ -312,10 +322,10 @@ def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p
                      stats["loss_angle"], rejected, expected_offset_deg=expected)
 
 
-def rejection_groups(rejected) -> list:
+def rejection_groups(rejected: Sequence[tuple[int, int, str]]) -> list[tuple[int, str]]:
     """``[(count, first reason), ...]`` of rejected cylinder-cycles, grouped by the reason's kind
     (its text before `` (``), most frequent first."""
-    groups: dict = {}
+    groups: dict[str, tuple[int, str]] = {}
     for _, _, reason in rejected:
         kind = reason.split(" (")[0]
         n, example = groups.get(kind, (0, reason))
@@ -323,7 +333,7 @@ def rejection_groups(rejected) -> list:
     return sorted(groups.values(), key=lambda g: -g[0])
 
 
-def _continuous_pressure(blocks):
+def _continuous_pressure(blocks: Sequence[CylinderPressure]) -> tuple[int, float, np.ndarray] | None:
     """(first_index, step_deg, p_bar (n, n_cyl)) of CylinderPressure blocks, NaN in the gaps."""
     if not blocks:
         return None
@@ -337,8 +347,9 @@ def _continuous_pressure(blocks):
     return first, step, out
 
 
-def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0, step_deg: float = 0.1,
-                    engine=None, min_cycles: int = 10) -> TdcResult:
+def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | None = None,
+                    expected_offset_deg: float = 0.0, step_deg: float = 0.1,
+                    engine: EngineDescription | None = None, min_cycles: int = 10) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
     Parameters
@@ -367,7 +378,7 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
     from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
     from .coalesce import coalesce
-    from .offline import COALESCE_S, RAW_TOPICS
+    from .offline import COALESCE_S, RAW_TOPICS, read_blocks
     from .pipeline import PipelineConfig, run
 
     rec = open_recording(path)
@@ -381,8 +392,9 @@ def find_tdc_offset(path, *, calibration=None, expected_offset_deg: float = 0.0,
                        "record an encoder and pressure channels")
     config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
                                           tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)  # the index frame
-    pressure, skipped = [], []
-    blocks = coalesce((b for _, _, b in rec.iter_messages(RAW_TOPICS)), COALESCE_S)
+    pressure: list[B.CylinderPressure] = []
+    skipped: list[str] = []
+    blocks = coalesce(read_blocks(rec, RAW_TOPICS), COALESCE_S)
     for d in run(blocks, config):
         if isinstance(d, B.CylinderPressure):
             pressure.append(d)

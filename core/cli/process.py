@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+from typing import TYPE_CHECKING
 
 from .options import add_command, add_input, add_output, add_write_options
 
+if TYPE_CHECKING:
+    from ..process.calibration import EncoderCalibration
+    from ..process.tooth_calibration import ToothCalibration
 
-def add_calibrate(sub) -> None:
+
+def add_calibrate(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "calibrate", run_calibrate,
         help="encoder (or tooth-wheel) calibration table from a coast-down recording",
@@ -32,11 +38,12 @@ def add_calibrate(sub) -> None:
                    help="use revolutions faster than this fraction of the top speed (default 0.5)")
 
 
-def run_calibrate(args) -> int:
+def run_calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..process.calibration import calibrate_from_blocks, encoder_ppr
     from ..process.edges import counter_origin_from_metadata
+    from ..process.offline import read_blocks, read_counter_blocks
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
@@ -46,7 +53,7 @@ def run_calibrate(args) -> int:
     if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
         from ..process.tooth_calibration import learn_tooth_angles_from_blocks
 
-        tcal = learn_tooth_angles_from_blocks((b for _, _, b in rec.iter_messages(teeth[:1])),
+        tcal = learn_tooth_angles_from_blocks(read_blocks(rec, teeth[:1]),
                                               method=args.method, source=args.file.name)
         tcal.save(args.output, inputs=(args.file,))
         print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
@@ -55,7 +62,7 @@ def run_calibrate(args) -> int:
     mode = rec.metadata.get("test_point", {}).get("mode")
     if mode not in (None, "coast_down"):
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
-    blocks = (b for _, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]))
+    blocks = read_counter_blocks(rec, ["/raw/encoder/rev", "/raw/encoder/deg"])
     try:
         cal = calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, min_speed_fraction=args.min_speed,
                                     source=args.file.name, origin=counter_origin_from_metadata(rec.metadata))
@@ -73,7 +80,7 @@ def run_calibrate(args) -> int:
     return 0
 
 
-def add_process(sub) -> None:
+def add_process(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "process", run_process,
         help="process a raw recording into derived kinematics, pressures and cycle metrics",
@@ -117,8 +124,8 @@ def add_process(sub) -> None:
     add_viewer_argument(p)
 
 
-def run_process(args) -> int:
-    from ..process.offline import format_summary, process_recording
+def run_process(args: argparse.Namespace) -> int:
+    from ..process.offline import format_summary, process_recording, read_counter_blocks
     from ..recording.info import ENCODER_TOPICS, RecordingInfo
     from ..recording.output import check_output
     from ..recording.reader import open_recording
@@ -139,6 +146,7 @@ def run_process(args) -> int:
     info = RecordingInfo.from_recording(rec)
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
+    cal: EncoderCalibration | ToothCalibration | None
     if info.chain == "teeth":
         from ..process.tooth_calibration import ToothCalibration
 
@@ -151,12 +159,12 @@ def run_process(args) -> int:
     else:
         from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
-        cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
-        if cal is None:
+        enc = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
+        if enc is None:
             print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
-            check_against_recording(cal, (b for _, _, b in rec.iter_messages(list(ENCODER_TOPICS))),
-                                    str(args.encoder))
+            check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(args.encoder))
+        cal = enc
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .options import add_command, add_input, add_output, add_overwrite
+
+if TYPE_CHECKING:
+    from ..process.tdc import TdcResult
 
 #: Largest accepted difference between the two methods, deg (``--tolerance``).
 DEFAULT_TOLERANCE_DEG = 0.2
 
 
-def add_tdc(sub) -> None:
+def add_tdc(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "tdc", run_tdc,
         help="the index-to-TDC angle (tdc_offset_deg) from motored cycles, into an engine description",
@@ -54,7 +59,7 @@ def _fmt(v: float) -> str:
     return "    -" if not math.isfinite(v) else f"{v:+.3f}"
 
 
-def format_tdc_summary(res, source: Path, tolerance_deg: float) -> str:
+def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> str:
     """Readable summary of a :class:`~crankpress.process.tdc.TdcResult`."""
     import numpy as np
 
@@ -91,7 +96,7 @@ def _whole(x: float) -> bool:
     return abs(x - round(x)) < 1e-6
 
 
-def run_tdc(args) -> int:
+def run_tdc(args: argparse.Namespace) -> int:
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.tdc import TdcError, find_tdc_offset
     from ..recording.output import atomic_output, check_output
