@@ -20,29 +20,41 @@ from __future__ import annotations
 import argparse
 import itertools
 import sys
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from .options import add_command, add_input, add_output
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
+
+    from ..process.calibration import EncoderCalibration
+    from ..process.tooth_calibration import ToothCalibration
+    from ..recording.blocks import Block
+    from ..recording.reader import Recording
+    from ..viz.stream import Viewer, ViewerSpec
 
 VIEWER_HELP = ("live view in Rerun: spawn (a native viewer on this machine), connect [URL] "
                "(default rerun+http://127.0.0.1:9876/proxy), save FILE.rrd, or none (default). "
                "A viewer that fails or is closed never stops the job")
 
 
-def add_viewer_argument(parser: argparse.ArgumentParser, default: str = "none") -> None:
+def add_viewer_argument(parser: argparse._ActionsContainer, default: str = "none") -> None:
     """Add ``--viewer {spawn | connect [URL] | save FILE.rrd | none}`` to ``parser``."""
     parser.add_argument("--viewer", nargs="+", metavar=("MODE", "ARG"), default=[default], help=VIEWER_HELP)
 
 
-def viewer_spec_from_args(args):
+def viewer_spec_from_args(args: argparse.Namespace) -> ViewerSpec:
     """The :class:`~crankpress.viz.stream.ViewerSpec` of parsed ``--viewer`` words (ValueError if bad)."""
     from ..viz.stream import ViewerSpec
 
     return ViewerSpec.parse(getattr(args, "viewer", None) or ["none"])
 
 
-def viewer_from_args(args, *, blueprint=None, recording_name: str | None = None):
+def viewer_from_args(args: argparse.Namespace, *, blueprint: rrb.Blueprint | None = None,
+                     recording_name: str | None = None) -> Viewer:
     """Open the viewer ``args.viewer`` asks for; a failure is reported and gives a disabled viewer.
 
     An invalid ``--viewer`` raises ValueError (the CLI prints it and exits with status 2).
@@ -55,7 +67,7 @@ def viewer_from_args(args, *, blueprint=None, recording_name: str | None = None)
                        recording_name=recording_name)
 
 
-def open_job_viewer(args, recording_name: str, **blueprint_options):
+def open_job_viewer(args: argparse.Namespace, recording_name: str, **blueprint_options: Any) -> Viewer | None:
     """The live viewer of a job (record, process, train, ...), or None for ``--viewer none``.
 
     ``None`` means rerun is not even imported. Otherwise a :class:`~crankpress.viz.stream.Viewer`
@@ -72,7 +84,7 @@ def open_job_viewer(args, recording_name: str, **blueprint_options):
                        warn=warn)
 
 
-def block_listener(viewer, **logger_options):
+def block_listener(viewer: Viewer | None, **logger_options: Any) -> list[Callable[[Any], None]]:
     """A listener logging blocks to ``viewer`` in bulk (list with zero or one element)."""
     if viewer is None:
         return []
@@ -96,7 +108,7 @@ class PlaybackSummary:
     viewer_errors: list = field(default_factory=list)
 
 
-def _tee(blocks, listen, summary: PlaybackSummary):
+def _tee(blocks: Iterable[object], listen: Callable[[Any], object], summary: PlaybackSummary) -> Iterator[object]:
     """Yield ``blocks`` after handing each to ``listen`` (and counting it)."""
     for block in blocks:
         listen(block)
@@ -104,14 +116,17 @@ def _tee(blocks, listen, summary: PlaybackSummary):
         yield block
 
 
-def _file_phase_deg(recording) -> float | None:
+def _file_phase_deg(recording: Recording) -> float | None:
     """Convention-frame angle of the start trigger from the file's first derived kinematics block."""
+    from ..recording import blocks as B
+
     for _, _, block in recording.iter_messages(["/derived/kinematics"]):
-        return float(block.frame_offset_deg)
+        if isinstance(block, B.Kinematics):
+            return float(block.frame_offset_deg)
     return None
 
 
-def _pipeline_phase_deg(recording, process) -> float | None:
+def _pipeline_phase_deg(recording: Recording, process: Callable[[Iterable[object]], Iterable[Block]]) -> float | None:
     """Convention-frame angle of the start trigger (0 or 360 deg) as the processing finds it.
 
     ``process(blocks)`` (the pipeline) runs over at most the first :data:`PHASE_SEARCH_S` of
@@ -123,9 +138,9 @@ def _pipeline_phase_deg(recording, process) -> float | None:
     from ..recording.codec import RAW_PREFIX
 
     raw = (b for t, _, b in recording.iter_messages() if t.startswith(RAW_PREFIX))
-    raw = itertools.takewhile(lambda b: getattr(b, "time_s", 0.0) <= PHASE_SEARCH_S, raw)
+    start = itertools.takewhile(lambda b: getattr(b, "time_s", 0.0) <= PHASE_SEARCH_S, raw)
     try:
-        for block in process(raw):
+        for block in process(start):
             if isinstance(block, B.Kinematics):
                 return float(block.frame_offset_deg)
     except Exception:  # the main pass reports what the pipeline cannot do
@@ -133,8 +148,10 @@ def _pipeline_phase_deg(recording, process) -> float | None:
     return None
 
 
-def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_stride: int = 1,
-                   reprocess: bool = False, calibration=None, warn=None) -> PlaybackSummary:
+def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | None = None, include_truth: bool = False,
+                   adc_stride: int = 1, reprocess: bool = False,
+                   calibration: EncoderCalibration | ToothCalibration | None = None,
+                   warn: Callable[[str], object] | None = None) -> PlaybackSummary:
     """Log the recording at ``path`` to the viewer ``spec`` (``crankpress view``); the viewer never raises.
 
     A file without ``/derived/...`` topics (or any file with ``reprocess=True``) goes
@@ -229,7 +246,7 @@ def view_recording(path, spec, *, model=None, include_truth: bool = False, adc_s
     return summary
 
 
-def add_view(sub) -> None:
+def add_view(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "view", run_view,
         help="show a recording in the Rerun viewer (or write it as .rrd)",
@@ -259,7 +276,7 @@ def add_view(sub) -> None:
                    help="run the pipeline even if the file has derived topics")
 
 
-def run_view(args) -> int:
+def run_view(args: argparse.Namespace) -> int:
     from ..viz.stream import ViewerSpec
 
     if args.output is not None:
