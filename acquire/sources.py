@@ -119,7 +119,7 @@ class Source:
     skip_tooth_beside_gap: bool = False
 
     @classmethod
-    def from_options(cls, *path: str | Path, **options: Any) -> Source:
+    def from_options(cls, *path: Any, **options: Any) -> Source:  # (*Any, **Any): each source its own keywords
         """Create the source from its option values (file sources get the path first).
 
         ``options`` are keyed by :attr:`Option.keyword`; every declared option is passed
