@@ -3,12 +3,18 @@ and recover (a recording killed mid-way, rewritten whole)."""
 
 from __future__ import annotations
 
+import argparse
 import json
+from typing import TYPE_CHECKING, Any
 
 from .options import add_command, add_input, add_write_options
 
+if TYPE_CHECKING:
+    from ..recording.reader import Recording
+    from ..recording.scan import ScanResult
 
-def add_info(sub) -> None:
+
+def add_info(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "info", run_info,
         help="show topics, counts, duration, test point and metadata of a recording",
@@ -27,7 +33,7 @@ def add_info(sub) -> None:
                    help="read only the summary; skip decompressing every chunk and checking its CRC")
 
 
-def _short(value):
+def _short(value: Any) -> Any:
     """A number rounded to 6 significant digits for display; anything else unchanged."""
     if isinstance(value, float):
         return float(f"{value:.6g}")
@@ -38,7 +44,7 @@ def _short(value):
     return value
 
 
-def _fmt_section(value, indent="    ") -> list[str]:
+def _fmt_section(value: Any, indent: str = "    ") -> list[str]:
     lines = []
     if isinstance(value, dict):
         for key, item in value.items():
@@ -53,7 +59,7 @@ def _fmt_section(value, indent="    ") -> list[str]:
     return lines
 
 
-def _print_damage(res) -> None:
+def _print_damage(res: ScanResult) -> None:
     """The damaged byte ranges and dropped chunks of a scan, and what recover would keep."""
     print(f"{res.path}: {len(res.damage)} damaged byte range(s) in {res.size} B:")
     for d in res.damage:
@@ -66,7 +72,7 @@ def _print_damage(res) -> None:
           f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
 
 
-def run_info(args) -> int:
+def run_info(args: argparse.Namespace) -> int:
     from ..recording.reader import RecordingError, open_recording
 
     verified = None
@@ -147,12 +153,13 @@ def run_info(args) -> int:
     return 0
 
 
-def _analog_lines(rec) -> list:
+def _analog_lines(rec: Recording) -> list[str]:
     """One line per analogue channel: what is stored, its scaling and where the scaling came from."""
+    from ..recording.blocks import AnalogBlock
     from ..recording.reader import RecordingError
 
     try:  # the first analogue block (info --quick on a damaged file: the summary's word is all there is)
-        block = next((b for _, _, b in rec.iter_messages(["/raw/adc"])), None)
+        block = next((b for _, _, b in rec.iter_messages(["/raw/adc"]) if isinstance(b, AnalogBlock)), None)
     except RecordingError as exc:
         return [f"  (the first analogue block cannot be read: {exc})"]
     if block is None:
@@ -171,7 +178,7 @@ def _analog_lines(rec) -> list:
     return lines
 
 
-def add_recover(sub) -> None:
+def add_recover(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "recover", run_recover,
         help="rewrite a cut-off or damaged recording (crash, kill -9, bad disk) whole",
@@ -187,7 +194,7 @@ def add_recover(sub) -> None:
     add_write_options(p, "new output file", required=True, quiet=False)
 
 
-def run_recover(args) -> int:
+def run_recover(args: argparse.Namespace) -> int:
     from ..recording.recover import recover
 
     report = recover(args.file, args.output, overwrite=args.overwrite)
