@@ -6,30 +6,39 @@ import argparse
 import math
 import sys
 import warnings
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from .engine import add_engine_option
 from .options import add_command, add_input, add_output, add_write_options, refuses_existing
 from .signals import record_interruptible, say_interrupted
 
+if TYPE_CHECKING:
+    from ..acquire.sources import Source
+    from ..engine_description import EngineDescription
+    from ..process.pipeline import LivePipeline
+    from ..recording.recorder import Recorder
+
 DEFAULT_DIR = Path("recordings")
 
 
-def _live_sources() -> dict:
+def _live_sources() -> dict[str, type[Source]]:
     """Registered sources ``record --source`` offers (those that import no files), name -> class."""
     from ..acquire.sources import available_sources
 
     return {n: c for n, c in available_sources().items() if not c.suffixes}
 
 
-def _file_sources() -> dict:
+def _file_sources() -> dict[str, type[Source]]:
     """Registered sources ``import FILE`` chooses from by suffix, name -> class."""
     from ..acquire.sources import available_sources
 
     return {n: c for n, c in available_sources().items() if c.suffixes}
 
 
-def _add_source_options(parser, classes, title) -> None:
+def _add_source_options(parser: argparse.ArgumentParser, classes: Iterable[type[Source]],
+                        title: Callable[[type[Source]], str]) -> None:
     """The declared options of every source class, one argument group per source.
 
     An option several sources declare alike (the CAN layout, ``--duration``) is added
@@ -38,14 +47,14 @@ def _add_source_options(parser, classes, title) -> None:
     """
     from ..acquire.sources import SourceWarning
 
-    seen = set()
+    seen: set[str] = set()
     for cls in classes:
         shared = [o.flag for o in cls.options if o.flag in seen]
         group = parser.add_argument_group(title(cls), f"also takes {', '.join(shared)}" if shared else None)
         for o in cls.options:
             if o.flag in seen:
                 continue
-            kwargs = {"dest": o.keyword, "help": o.help.replace("%", "%%")}
+            kwargs: dict[str, Any] = {"dest": o.keyword, "help": o.help.replace("%", "%%")}
             if o.type is bool:
                 kwargs["action"] = "store_true"
             else:
@@ -64,28 +73,29 @@ _TEST_POINT_FLAGS = ("rpm", "load")
 class _NotedStore(argparse._StoreAction):
     """A stored option that also notes, in ``args.given``, that it was given on the command line."""
 
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
         super().__call__(parser, namespace, values, option_string)
         namespace.given = {*getattr(namespace, "given", ()), self.dest}
 
 
-def _given(args, name: str):
+def _given(args: argparse.Namespace, name: str) -> Any:
     """The value of option ``name`` when it was given on the command line (see :class:`_NotedStore`), else None."""
     return getattr(args, name, None) if name in getattr(args, "given", ()) else None
 
 
-def _option_values(cls, args) -> dict:
+def _option_values(cls: type[Source], args: argparse.Namespace) -> dict[str, Any]:
     """Keyword arguments of ``cls.from_options`` from the parsed command line."""
     return {o.keyword: getattr(args, o.keyword, o.default) for o in cls.options}
 
 
-def _engine_metadata(args, source, mapped=None) -> dict:
+def _engine_metadata(args: argparse.Namespace, source: Source, mapped: EngineDescription | None = None) -> dict:
     """The ``engine`` and ``test_point`` sections a hardware or imported recording stores:
     ``--engine`` > the mapping's ``[engine]`` > the source's own; nothing when none says."""
     from .engine import engine_override, test_point_section
 
     desc = engine_override(args) or mapped
-    extra = {}
+    extra: dict[str, dict] = {}
     if desc is not None:
         extra["engine"] = desc.to_metadata(with_source=True)
     tp = test_point_section(desc, _given(args, "rpm"), _given(args, "load"))
@@ -94,7 +104,7 @@ def _engine_metadata(args, source, mapped=None) -> dict:
     return extra
 
 
-def _record_class(args):
+def _record_class(args: argparse.Namespace) -> type[Source]:
     """The class of ``record --source NAME`` (a SourceError for unknown and file sources)."""
     from ..acquire.sources import SourceError, available_sources, source_class
 
@@ -105,12 +115,12 @@ def _record_class(args):
     return cls
 
 
-def _default_output(args) -> Path:
+def _default_output(args: argparse.Namespace) -> Path:
     cls = _record_class(args)
     return DEFAULT_DIR / f"{cls.recording_stem(**_option_values(cls, args))}.mcap"
 
 
-def add_record(sub) -> None:
+def add_record(sub: argparse._SubParsersAction) -> None:
     live = _live_sources()
     p = add_command(
         sub, "record", run_record,
@@ -150,12 +160,14 @@ def add_record(sub) -> None:
     add_viewer_argument(p)
 
 
-def _make_source(args):
+def _make_source(args: argparse.Namespace) -> Source:
     cls = _record_class(args)
     return cls.from_options(**_option_values(cls, args))
 
 
-def _live_processing(args, source, out, viewer_listeners, extra=None):
+def _live_processing(args: argparse.Namespace, source: Source, out: Path,
+                     viewer_listeners: Iterable[Callable[[Any], object]],
+                     extra: dict | None = None) -> tuple[LivePipeline, Recorder]:
     """The pipeline as a listener writing a derived recording beside the raw one."""
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
@@ -179,12 +191,12 @@ def _live_processing(args, source, out, viewer_listeners, extra=None):
 
 
 
-def _record_inputs(args) -> tuple:
+def _record_inputs(args: argparse.Namespace) -> tuple[Path, ...]:
     """Files ``record`` reads (a --config, an --encoder table): never to be written over."""
     return tuple(p for p in (getattr(args, "config", None), getattr(args, "encoder", None)) if p is not None)
 
 
-def run_record(args) -> int:
+def run_record(args: argparse.Namespace) -> int:
     from ..recording.output import incomplete_path
 
     out = args.output or _default_output(args)
@@ -199,8 +211,9 @@ def run_record(args) -> int:
     source = _make_source(args)
     extra = {} if args.source == "sim" else _engine_metadata(args, source)
     viewer = open_job_viewer(args, out.name, raw=True)
-    listeners = block_listener(viewer, adc_stride=10)
-    live = derived = None
+    listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
+    live: LivePipeline | None = None
+    derived: Recorder | None = None
     if getattr(args, "process", False):
         live, derived = _live_processing(args, source, out, listeners, extra)
         listeners = [live]
@@ -210,6 +223,7 @@ def run_record(args) -> int:
                 source, out, overwrite=args.overwrite, progress=not args.quiet, listeners=listeners,
                 inputs=_record_inputs(args), keep_partial_as=incomplete_path(out), extra_metadata=extra)
         if live is not None:
+            assert derived is not None  # made together by _live_processing
             if stopped is None:
                 live.finish()
                 derived.close()
@@ -225,6 +239,7 @@ def run_record(args) -> int:
     if stopped is not None:  # the recorder kept the finished file under its incomplete name
         out = incomplete_path(out)
     if live is not None:
+        assert derived is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
         print(f"live processing wrote {derived.kept_path or derived.path}: {counts}")
     if viewer is not None:
@@ -243,7 +258,7 @@ def run_record(args) -> int:
     return say_interrupted(out, summary, stopped)
 
 
-def _print_stream_counts(source) -> None:
+def _print_stream_counts(source: Source) -> None:
     """Frame and fault counts of a CAN tooth stream (nothing for other sources)."""
     dec = getattr(source, "decoder", None)
     if dec is None:
@@ -256,7 +271,7 @@ def _print_stream_counts(source) -> None:
         print("  marked in /events: " + ", ".join(f"{k}={v}" for k, v in faults.items()))
 
 
-def add_import(sub) -> None:
+def add_import(sub: argparse._SubParsersAction) -> None:
     readers = _file_sources()
     p = add_command(
         sub, "import", run_import,
@@ -290,14 +305,14 @@ def add_import(sub) -> None:
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
 
 
-def _import_source(args):
+def _import_source(args: argparse.Namespace) -> Source:
     from ..acquire.sources import source_for_file
 
     cls = source_for_file(args.file)
     return cls.from_options(args.file, **_option_values(cls, args))
 
 
-def run_import(args) -> int:
+def run_import(args: argparse.Namespace) -> int:
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if refuses_existing(args.output, args.overwrite, inputs):
         return 2
@@ -324,7 +339,7 @@ def run_import(args) -> int:
 
 
 
-def add_sim_config(sub) -> None:
+def add_sim_config(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "sim-config", run_sim_config,
         help="write the simulated test bed's default parameters as TOML",
@@ -339,7 +354,7 @@ def add_sim_config(sub) -> None:
     add_output(p, "output .toml (default: print)")
 
 
-def run_sim_config(args) -> int:
+def run_sim_config(args: argparse.Namespace) -> int:
     from ..acquire.sim.config import SimConfig
 
     text = SimConfig().to_toml()
