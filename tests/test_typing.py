@@ -7,6 +7,7 @@ listed module fails here (mypy, in ``make lint``, checks that the annotations ag
 
 import importlib
 import inspect
+from pathlib import Path
 
 import pytest
 
@@ -15,7 +16,16 @@ ANNOTATED_MODULES = [
     "crankpress.cli",
     "crankpress.cli.model",
     "crankpress.cli.options",
+    "crankpress.cli.engine",
+    "crankpress.cli.process",
+    "crankpress.cli.record",
+    "crankpress.cli.recordings",
+    "crankpress.cli.signals",
+    "crankpress.cli.tdc",
+    "crankpress.cli.viewer",
     "crankpress.conventions",
+    "crankpress.engine",
+    "crankpress.engine_description",
     "crankpress.cli.demo",
     "crankpress.cli.study",
     "crankpress.cli.study_report",
@@ -23,6 +33,7 @@ ANNOTATED_MODULES = [
     "crankpress.recording.blocks",
     "crankpress.recording.codec",
     "crankpress.recording.decoder",
+    "crankpress.recording.info",
     "crankpress.recording.mcap_writer",
     "crankpress.recording.output",
     "crankpress.recording.reader",
@@ -30,6 +41,7 @@ ANNOTATED_MODULES = [
     "crankpress.recording.recover",
     "crankpress.recording.scan",
     "crankpress.recording.schema",
+    "crankpress.acquire",
     "crankpress.acquire.can_frames",
     "crankpress.acquire.can_import",
     "crankpress.acquire.can_source",
@@ -39,6 +51,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.import_map",
     "crankpress.acquire.nidaqmx_source",
     "crankpress.acquire.sampled_edges",
+    "crankpress.acquire.sources",
     "crankpress.acquire.tdms_import",
     "crankpress.acquire.text_table",
     "crankpress.acquire.sim",
@@ -50,23 +63,30 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.sim.pickup",
     "crankpress.acquire.sim.sensors",
     "crankpress.acquire.sim.testbed",
+    "crankpress.process",
     "crankpress.process.calibration",
     "crankpress.process.coalesce",
+    "crankpress.process.cycle_store",
     "crankpress.process.cycles",
+    "crankpress.process.dataset",
+    "crankpress.process.derived",
     "crankpress.process.edges",
     "crankpress.process.iir",
     "crankpress.process.interp",
     "crankpress.process.kinematics",
     "crankpress.process.merging",
     "crankpress.process.metrics",
+    "crankpress.process.offline",
     "crankpress.process.order_filter",
     "crankpress.process.pegging",
     "crankpress.process.phase",
+    "crankpress.process.pipeline",
     "crankpress.process.pressure",
     "crankpress.process.revolutions",
     "crankpress.process.simd",
     "crankpress.process.state",
     "crankpress.process.synthesis",
+    "crankpress.process.tdc",
     "crankpress.process.teeth",
     "crankpress.process.tooth_calibration",
     "crankpress.process.tooth_map",
@@ -82,6 +102,7 @@ ANNOTATED_MODULES = [
     "crankpress.model.predict",
     "crankpress.model.ragd",
     "crankpress.model.workflow",
+    "crankpress.viz",
     "crankpress.viz.blueprint",
     "crankpress.viz.log_blocks",
     "crankpress.viz.log_model",
@@ -157,18 +178,39 @@ def test_the_walk_sees_methods_and_jitted_kernels():
     assert missing_annotations(_python_function(kernel), method=False) == ["x", "return"]
 
 
-def test_every_package_ships_its_py_typed_marker():
-    """PEP 561: each installed package has a ``py.typed`` file, declared as its package data."""
+def _setuptools_table():
+    """``[tool.setuptools]`` of pyproject.toml (the packages and their folders)."""
     import sys
-    from pathlib import Path
 
     if sys.version_info >= (3, 11):
         import tomllib
     else:  # pragma: no cover
         import tomli as tomllib
 
-    root = Path(__file__).resolve().parents[1]
-    setuptools = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    return tomllib.loads((_ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_module_of_the_packages_is_listed():
+    """ANNOTATED_MODULES is the whole installed tree (``python -m crankpress`` aside, which runs
+    the command on import): a new module is annotated from its first commit."""
+    import pkgutil
+
+    found = set()
+    for package in _setuptools_table()["packages"]:
+        found.add(package)
+        path = importlib.import_module(package).__path__
+        found |= {f"{package}.{m.name}" for m in pkgutil.iter_modules(path) if not m.ispkg}
+    assert len(found) > 80
+    assert found - {"crankpress.__main__"} == set(ANNOTATED_MODULES)
+
+
+def test_every_package_ships_its_py_typed_marker():
+    """PEP 561: each installed package has a ``py.typed`` file, declared as its package data."""
+    root = _ROOT
+    setuptools = _setuptools_table()
     dirs = setuptools["package-dir"]
     assert len(setuptools["packages"]) == 8
     for package in setuptools["packages"]:
