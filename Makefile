@@ -12,7 +12,7 @@ STAMP := $(VENV)/.installed-stamp
 LATEST := .venv-latest
 UV_VERSION := 0.13.15
 
-.PHONY: demo test lint bench fuzz lock test-latest clean-venv
+.PHONY: demo test test-fast lint bench fuzz lock test-latest clean-venv
 
 $(STAMP): pyproject.toml requirements.lock
 	rm -rf $(VENV)
@@ -29,6 +29,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+# the quick suite: every test not marked slow (end-to-end commands, demo, study, fuzz, kills)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
 # mypy checks the package as it is installed (crankpress.*), not the repository's folder names:
 # the package-dir mapping of pyproject.toml is laid out as symlinks in $(VENV)/mypy-src.
 MYPY_SRC := $(VENV)/mypy-src
@@ -40,10 +44,10 @@ lint: $(STAMP)
 	MYPYPATH=$(MYPY_SRC) $(BIN)/mypy -p crankpress
 
 # the fuzz and kill tests of `make test`, longer: 1000 mutated files per input kind
-# (tests/test_fuzz.py, tests/test_recover_damage.py) and 20 kills per command (tests/test_kill.py)
+# (tests/cli/test_fuzz.py, tests/recording/test_recover_damage.py) and 20 kills per command (tests/cli/test_kill.py)
 fuzz: $(STAMP)
-	CRANKPRESS_FUZZ_N=1000 $(BIN)/python -m pytest -q tests/test_fuzz.py tests/test_recover_damage.py -k fuzz
-	CRANKPRESS_KILL_N=20 $(BIN)/python -m pytest -q tests/test_kill.py
+	CRANKPRESS_FUZZ_N=1000 $(BIN)/python -m pytest -q tests/cli/test_fuzz.py tests/recording/test_recover_damage.py -k fuzz
+	CRANKPRESS_KILL_N=20 $(BIN)/python -m pytest -q tests/cli/test_kill.py
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -172,7 +172,7 @@ def check_source_class(cls, name: str | None = None) -> list[str]:
     """What is wrong with a source class's declaration (empty when it follows the contract).
 
     Checks the plain-data declarations only (types and spellings); what the source
-    yields is checked by tests/test_sources_contract.py.
+    yields is checked by tests/acquire/test_sources_contract.py.
     """
     if not (isinstance(cls, type) and issubclass(cls, Source)):
         return [f"{cls!r} is not a subclass of crankpress.acquire.sources.Source"]

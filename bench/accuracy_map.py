@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_tdms_import import MAP, _write_tdms  # noqa: E402
+from helpers.tdms import MAP, _write_tdms  # noqa: E402
 
 from crankpress.acquire.capture import record  # noqa: E402
 from crankpress.acquire.sim.config import SimConfig  # noqa: E402

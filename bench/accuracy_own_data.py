@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from own_data_files import bed3_tdms, doc_files, scope_txt, without_engine  # noqa: E402
+from helpers.own_data_files import bed3_tdms, doc_files, scope_txt, without_engine  # noqa: E402
 
 from crankpress.cli import main  # noqa: E402
 from crankpress.recording import blocks as B  # noqa: E402

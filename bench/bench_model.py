@@ -155,7 +155,7 @@ def trainer_per_sample(n_epochs: int = 40):
     from crankpress.model.ragd import RagdConfig, train_narx
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from synth_helpers import synthetic_cycles
+    from helpers.synth import synthetic_cycles
 
     cfg = NarxConfig(n_inputs=2, input_delay=6, output_delay=6, n_hidden=24,
                      input_names=("alpha_rad_s2", "omega_rad_s"))
@@ -205,7 +205,7 @@ def inverse_model_speed():
     from crankpress.model.baselines import InverseModel, LaggedInverse
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from synth_helpers import synthetic_cycles
+    from helpers.synth import synthetic_cycles
 
     a, d = synthetic_cycles(60, seed=1)
     u = np.concatenate([a, 104.7 + 0.01 * np.cumsum(a, axis=1)], axis=-1)
@@ -235,7 +235,7 @@ def accuracy(cycles: int = 400, seed: int = 0, n_epochs: int = 500):
     from crankpress.model.ragd import RagdConfig, RagdEstimator
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from synth_helpers import sim_dataset
+    from helpers.synth import sim_dataset
 
     ds = sim_dataset(1000.0, 10.0, cycles=cycles, seed=seed)
     u, d, th0 = ds["alpha_synth_rad_s2"][..., None], ds["d_bar"], ds["theta0_deg"]

@@ -116,7 +116,7 @@ def _index_revolutions(rev, deg, ppr, glitch_ratio, fraction, start, end, n_mark
     """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.
 
     Fills row ``i`` of the outputs for every revolution whose end edge is followed by a
-    fine edge (as the oracle in tests/oracles_process.py); mark 0 of each revolution by
+    fine edge (as the oracle in tests/helpers/oracles_process.py); mark 0 of each revolution by
     :func:`_mark_zero`: ``code`` 0 valid, 1 wrong count, 2 non-increasing, 3 glitch
     (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev edges
     consumed, deg edges consumed).

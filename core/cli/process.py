@@ -97,7 +97,7 @@ def add_process(sub) -> None:
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
     add_output(p, "derived recording (default: <input>_processed.mcap)")
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
-    # on every `crankpress --help`); tests/test_cli_defaults.py keeps the two equal
+    # on every `crankpress --help`); tests/cli/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
     from ..engine_description import PEGGING_METHODS
 

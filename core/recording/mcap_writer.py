@@ -25,7 +25,7 @@ same way, record for record:
 * Footer, magic.
 
 With ``zstd_level=3`` the output is byte-identical to ``mcap.writer.Writer``'s for the
-same calls; ``tests/test_mcap_writer.py`` checks that against the installed mcap, so a
+same calls; ``tests/recording/test_mcap_writer.py`` checks that against the installed mcap, so a
 change of mcap's layout fails loudly instead of going unnoticed.
 
 Crash safety: :meth:`~LevelledWriter.flush` writes the chunk in progress and its message

@@ -1,0 +1,141 @@
+"""CAN log import (.blf, .asc, candump .log, .trc) gives the same blocks as the live path."""
+
+import can
+import numpy as np
+import pytest
+from helpers.can_logs import CLASSIC, FD, assert_blocks_equal, ecu, fault_totals, of, teeth_of
+
+from crankpress.acquire.can_import import CanLogSource
+from crankpress.acquire.can_source import CanToothSource
+from crankpress.acquire.sim.ecu import inject_faults
+from crankpress.acquire.sources import SourceError
+from crankpress.cli import main
+from crankpress.recording.blocks import ToothBlock
+
+WRITERS = {".blf": can.BLFWriter, ".asc": can.ASCWriter, ".log": can.CanutilsLogWriter,
+           ".trc": can.TRCWriter}
+
+
+def _write(path, frames):
+    w = WRITERS[path.suffix](str(path))
+    for m in frames:
+        w.on_message_received(m)
+    w.stop()
+
+
+def _live_blocks(frames, layout, channel):
+    src = CanToothSource("virtual", channel, layout=layout, idle_timeout_s=0.3)
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        for m in frames:
+            tx.send(m)
+        with src:
+            return list(src.blocks())
+    finally:
+        tx.shutdown()
+
+
+def _import(path, layout, channel):
+    return list(CanLogSource(path, layout=layout, bus_channel=channel).blocks())
+
+
+@pytest.fixture(scope="module")
+def faulty():
+    frames, expected = inject_faults(ecu(False).frames(), tooth_id=CLASSIC.tooth_id,
+                                     n_drop=2, n_duplicate=2, n_swap=2, seed=5)
+    return frames, expected, _live_blocks(frames, CLASSIC, "imp")
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+def test_log_import_equals_live(tmp_path, faulty, suffix):
+    frames, expected, live = faulty
+    path = tmp_path / f"ecu{suffix}"
+    _write(path, frames)
+    got = _import(path, CLASSIC, "imp")
+    assert_blocks_equal(live, got)
+    assert {k: fault_totals(got)[k] for k in expected} == expected
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_fd_log_import_equals_live(tmp_path, suffix):
+    frames = ecu(True).frames()
+    live = _live_blocks(frames, FD, "impfd")
+    path = tmp_path / f"ecu_fd{suffix}"
+    _write(path, frames)
+    assert_blocks_equal(live, _import(path, FD, "impfd"))
+
+
+def _vehicle_traffic(frames, n_ids=300, seed=0):
+    """The ECU's frames buried in traffic of ``n_ids`` other identifiers."""
+    rng = np.random.default_rng(seed)
+    ids = rng.choice(np.setdiff1d(np.arange(0x700), [0x3A0, 0x3A1]), n_ids, replace=False)
+    t0, t1 = frames[0].timestamp, frames[-1].timestamp
+    n = 8 * len(frames)
+    times = np.sort(rng.uniform(t0 - 0.01, t1, n))
+    other = [can.Message(timestamp=float(t), arbitration_id=int(rng.choice(ids)),
+                         is_extended_id=False, data=rng.integers(0, 256, 8, dtype=np.uint8).tobytes())
+             for t in times]
+    other += [can.Message(timestamp=float(t0 + 0.001), arbitration_id=0x3A0, is_extended_id=True,
+                          data=bytes(8))]  # same number, 29-bit: another frame altogether
+    merged = sorted(frames + other, key=lambda m: m.timestamp)
+    return merged, len(other)
+
+
+def test_log_with_many_unrelated_ids_imports_cleanly(tmp_path):
+    frames = ecu(False).frames()
+    merged, n_other = _vehicle_traffic(frames)
+    path = tmp_path / "vehicle.blf"
+    _write(path, merged)
+    src = CanLogSource(path, layout=CLASSIC, bus_channel="imp")
+    got = list(src.blocks())
+    assert src.decoder.counts["ignored_frames"] == n_other
+    assert_blocks_equal(_import(_write_and(tmp_path / "clean.blf", frames), CLASSIC, "imp"), got)
+    idx, _, _ = teeth_of(got)
+    assert np.array_equal(idx, np.arange(ecu(False).t_s.size))
+    assert set(fault_totals(got)) == {"timer_wrap"}
+
+
+def _write_and(path, frames):
+    _write(path, frames)
+    return path
+
+
+def test_cli_import_can_log(tmp_path, capsys):
+    path = _write_and(tmp_path / "ecu.asc", ecu(False).frames())
+    out = tmp_path / "ecu.mcap"
+    assert main(["import", str(path), "-o", str(out), "-q"]) == 0
+    text = capsys.readouterr().out
+    assert "ToothBlock" in text and "timer_wrap=" in text
+    from crankpress.recording.reader import open_recording
+
+    rec = open_recording(out)
+    assert sum(len(b) for b in rec.blocks("/raw/teeth/crank")) == ecu(False).t_s.size
+    assert rec.metadata["can"]["layout"]["tooth_id"] == 0x3A0
+    assert main(["import", str(path), "-o", str(out), "-q"]) == 2  # never overwritten
+
+
+def test_log_without_the_stream_is_a_clear_error(tmp_path):
+    path = _write_and(tmp_path / "other.log",
+                      [can.Message(timestamp=1.0, arbitration_id=0x100, is_extended_id=False, data=b"\x01")])
+    with pytest.raises(SourceError, match="no frame with id 0x3A0"):
+        list(CanLogSource(path).blocks())
+    with pytest.raises(SourceError, match="no such file"):
+        list(CanLogSource(tmp_path / "missing.blf").blocks())
+
+
+def test_tooth_frames_without_status_need_timer_hz():
+    frames = [m for m in ecu(False).frames() if m.arbitration_id == CLASSIC.tooth_id]
+    from crankpress.acquire.can_stream import ToothStreamDecoder
+
+    dec = ToothStreamDecoder(CLASSIC)
+    for m in frames:
+        dec.feed_message(m)
+    with pytest.raises(SourceError, match="pass --timer-hz"):
+        dec.finish()
+    dec = ToothStreamDecoder(CLASSIC, timer_hz=10e6)
+    out = []
+    for m in frames:
+        out += dec.feed_message(m)
+    out += dec.finish()
+    assert sum(len(b) for b in of(out, ToothBlock)) == ecu(False).t_s.size
+    assert of(out, ToothBlock)[0].teeth == 0  # unknown without a status frame: stated as 0

@@ -1,0 +1,117 @@
+"""Live CAN path: simulated ECU -> python-can virtual bus -> adapter -> MCAP."""
+
+import can
+import numpy as np
+import pytest
+from helpers.can_logs import CLASSIC, FD, ecu, fault_totals, of, teeth_of
+
+from crankpress.acquire.can_source import CanToothSource
+from crankpress.acquire.can_stream import ToothStreamDecoder
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.ecu import inject_faults
+from crankpress.recording.blocks import CanFrameBlock, ToothBlock
+from crankpress.recording.reader import open_recording
+
+
+def _live(frames, layout, channel, tmp_path):
+    src = CanToothSource("virtual", channel, layout=layout, idle_timeout_s=0.3)
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        for m in frames:
+            tx.send(m)
+        out = tmp_path / f"{channel}.mcap"
+        with src:
+            summary = record(src, out, progress=False)
+    finally:
+        tx.shutdown()
+    return open_recording(out), src.decoder, summary
+
+
+def _blocks(rec):
+    return [b for _, _, b in rec.iter_messages()]
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_live_tooth_times_equal_simulator_within_quantisation(tmp_path, fd):
+    e = ecu(fd)
+    rec, dec, _ = _live(e.frames(), FD if fd else CLASSIC, f"live-{fd}", tmp_path)
+    blocks = _blocks(rec)
+    idx, unwrapped, gap = teeth_of(blocks)
+    assert np.array_equal(idx, np.arange(e.t_s.size))
+    t_rec = unwrapped / e.ecu.timer_hz
+    err = t_rec - (e.t_s - e.t_s[0])
+    tick = 1.0 / e.ecu.timer_hz
+    assert np.abs(err).max() <= tick * (1 + 1e-6)  # floor() of both ends: |error| < 1 tick
+    assert np.array_equal(gap.astype(bool), e.gap)
+    where = np.flatnonzero(gap)
+    assert where.size >= 47 and np.all(np.diff(where) == 58)  # one gap per revolution (48 revs)
+    # the raw frames are recorded as well, byte for byte
+    frames = of(blocks, CanFrameBlock)
+    assert sum(len(b) for b in frames) == len(e.frames())
+    data = np.concatenate([b.data for b in frames]).tobytes()
+    assert data == b"".join(bytes(m.data) for m in e.frames())
+    # timer wraps are counted and marked: exactly the decreases of the carried timer bits
+    raw = (e.ticks % (1 << (32 if fd else 24))).astype(np.int64)
+    wraps = int(np.sum(np.diff(raw) < 0))
+    assert wraps >= 1 and fault_totals(blocks) == {"timer_wrap": wraps}
+    topics = {t.topic for t in rec.topics()}
+    assert {"/raw/teeth/crank", f"/raw/can/live-{fd}", "/events"} <= topics
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_injected_faults_are_reported_exactly(tmp_path, fd):
+    e = ecu(fd)
+    lay = FD if fd else CLASSIC
+    frames, expected = inject_faults(e.frames(), tooth_id=lay.tooth_id, n_drop=4,
+                                     n_duplicate=3, n_swap=5, seed=11)
+    rec, dec, _ = _live(frames, lay, f"faults-{fd}", tmp_path)
+    blocks = _blocks(rec)
+    totals = fault_totals(blocks)
+    for kind, n in expected.items():
+        assert totals[kind] == n, kind
+    assert totals.get("late_frames", 0) == 0 and totals.get("bad_frame", 0) == 0
+    # lost teeth are accounted for, and every tooth that arrived is right
+    idx, unwrapped, gap = teeth_of(blocks)
+    lost = totals["lost_teeth"]
+    assert idx.size + lost == e.t_s.size
+    n_per = e.ecu.fd_teeth if fd else 2
+    assert lost == 4 * n_per  # no dropped frame was the short last one
+    err = unwrapped / e.ecu.timer_hz - (e.t_s[idx] - e.t_s[0])
+    assert np.abs(err).max() <= 1.0 / e.ecu.timer_hz * (1 + 1e-6)
+    # a new ToothBlock starts after each loss: first_tooth jumps, never bridged
+    tbs = of(blocks, ToothBlock)
+    jumps = sum(1 for a, b in zip(tbs, tbs[1:]) if b.first_tooth != a.first_tooth + len(a))
+    assert jumps == 4
+
+
+def test_out_of_order_is_repaired_not_lost():
+    e = ecu(False)
+    frames, _ = inject_faults(e.frames(), tooth_id=CLASSIC.tooth_id, n_swap=6, seed=2)
+    dec = ToothStreamDecoder(CLASSIC)
+    out = []
+    for m in frames:
+        out += dec.feed_message(m)
+    out += dec.finish()
+    idx, _, _ = teeth_of(out)
+    assert np.array_equal(idx, np.arange(e.t_s.size))  # every tooth, in order
+    assert dec.counts["out_of_order_frames"] == 6 and dec.counts["lost_frames"] == 0
+
+
+def test_late_frame_beyond_reorder_depth_is_flagged():
+    e = ecu(False)
+    frames = e.frames()
+    tooth = [i for i, m in enumerate(frames) if m.arbitration_id == CLASSIC.tooth_id]
+    late = frames.pop(tooth[5])
+    frames.insert(tooth[30], late)
+    dec = ToothStreamDecoder(CLASSIC, reorder_depth=4)
+    for m in frames:
+        dec.feed_message(m)
+    dec.finish()
+    assert dec.counts["lost_frames"] == 1 and dec.counts["late_frames"] == 1
+
+
+def test_cannot_open_unknown_interface():
+    from crankpress.acquire.sources import SourceError
+
+    with pytest.raises(SourceError, match="cannot open CAN interface 'nosuchbus'"):
+        CanToothSource("nosuchbus", "x")

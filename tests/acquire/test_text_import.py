@@ -1,0 +1,334 @@
+"""Text and CSV exports: float pressure volts, counters, edge lists; chunked, bounded reading."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.csv_import import CsvSource
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.acquire.sources import SourceError
+from crankpress.acquire.text_table import TextTable
+from crankpress.cli import main
+from crankpress.process.dataset import load_cycles
+from crankpress.recording.reader import open_recording
+
+CFG = SimConfig().replace(engine={"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
+                          crank_train={"j0_kg_m2": 0.09}, encoder={"index_angle_deg": 0.8},
+                          counters={"start_ticks": 2**32 - 3_000_000}, adc={"sample_rate_hz": 20e3})
+NAMES = {"p_cyl1": "Pressure 1 [V]", "p_cyl2": "Pressure 2 [V]", "p_cyl3": "Pressure 3 [V]", "p_man": "MAP [V]"}
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    d = tmp_path_factory.mktemp("text")
+    record(SimTestBed(CFG, speed_rpm=1500.0, load_nm=12.0, cycles=8, seed=4), d / "run.mcap", progress=False)
+    assert main(["process", str(d / "run.mcap"), "-o", str(d / "run_p.mcap"), "-q"]) == 0
+    return d, open_recording(d / "run.mcap")
+
+
+def _cat(blocks, field):
+    return np.concatenate([getattr(b, field) for b in blocks])
+
+
+def _volts(rec, noise_v=0.0, seed=0):
+    adc = rec.blocks("/raw/adc")
+    codes = _cat(adc, "codes")
+    chans = adc[0].channels
+    v = np.stack([codes[:, j] * c.volts_per_code + c.volts_offset for j, c in enumerate(chans)], axis=1)
+    v += np.random.default_rng(seed).normal(0.0, noise_v, v.shape)
+    return v, chans, adc[0].sample_rate_hz, codes
+
+
+def _write(path, header, cols, delimiter, decimal=".", fmt="%.17g"):
+    """Columns (NaN = empty cell) as text, ``decimal`` as the decimal mark."""
+    n = max(c.shape[0] for c in cols)
+    with open(path, "w") as f:
+        if header is not None:
+            f.write(delimiter.join(header) + "\n")
+        for i in range(n):
+            cells = ["" if i >= c.shape[0] or np.isnan(c[i]) else (fmt % c[i]) for c in cols]
+            f.write(delimiter.join(cells).replace(".", decimal) + "\n")
+    return path
+
+
+def _ticks(rec, role):
+    return _cat(rec.blocks(f"/raw/encoder/{role}"), "ticks")
+
+
+def _mapping(chans, extra=""):
+    text = extra
+    for c in chans:
+        text += (f'[analog.channels.{c.name}]\ncolumn = "{NAMES[c.name]}"\nunit = "{c.unit}"\n'
+                 f"unit_per_volt = {c.unit_per_volt!r}\nunit_offset = {c.unit_offset!r}\n")
+    text += '[counters.rev]\ncolumn = "rev ticks"\ntimebase_hz = 80e6\n'
+    text += '[counters.deg]\ncolumn = "deg ticks"\ntimebase_hz = 80e6\n'
+    return text
+
+
+@pytest.mark.parametrize("suffix, delimiter, decimal", [(".txt", "\t", "."), (".csv", ";", ",")])
+@pytest.mark.slow
+def test_export_with_pressure_volts_processes_like_the_original(sim, suffix, delimiter, decimal):
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec, noise_v=0.4e-3, seed={".txt": 1, ".csv": 2}[suffix])
+    t = np.arange(v.shape[0]) / fs
+    header = ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"]
+    cols = [t, *v.T, _ticks(rec, "rev").astype(float), _ticks(rec, "deg").astype(float)]
+    path = _write(d / f"export{suffix}", header, cols, delimiter, decimal)
+    extra = '[csv]\ntime_column = "Time [s]"\n' + ('decimal = ","\n' if decimal == "," else "")
+    (d / "m.toml").write_text(_mapping(chans, extra))
+    out = d / f"imp{suffix}.mcap"
+    assert main(["import", str(path), "--map", str(d / "m.toml"), "-o", str(out), "-q", "--overwrite"]) == 0
+    imp = open_recording(out)
+    adc = imp.blocks("/raw/adc")
+    assert adc[0].codes.dtype == np.float64 and adc[0].sample_rate_hz == pytest.approx(fs, rel=1e-9)
+    assert np.array_equal(_cat(adc, "codes"), v)  # the volts as written, bit for bit
+    assert imp.metadata["csv"]["delimiter"] == {"\t": "tab", ";": "semicolon"}[delimiter]
+    for role in ("rev", "deg"):
+        assert np.array_equal(_ticks(imp, role), _ticks(rec, role))  # across the 32-bit wrap
+    assert main(["process", str(out), "-o", str(d / f"imp{suffix}_p.mcap"), "-q", "--overwrite"]) == 0
+    ref, got = load_cycles(d / "run_p.mcap"), load_cycles(d / f"imp{suffix}_p.mcap")
+    assert got.metrics["pmax_bar"].shape == ref.metrics["pmax_bar"].shape
+    r, g = ref.metrics["pmax_bar"], got.metrics["pmax_bar"]
+    assert np.array_equal(np.isnan(r), np.isnan(g)) and np.isfinite(r).sum() >= 12
+    err = np.nanmax(np.abs(g / r - 1))
+    print(f"{suffix}: Pmax max relative difference to the original {err:.2e}")
+    assert 0 < err < 0.005, err  # within 0.5 %, and the noise added is there
+
+
+def test_headerless_file_with_columns_quantised_back_to_the_codes(sim, tmp_path):
+    _, rec = sim
+    v, chans, fs, codes = _volts(rec)
+    path = _write(tmp_path / "raw.tsv", None, list(v.T), "\t")
+    step = chans[0].volts_per_code
+    mapping = f'[csv]\ncolumns = {[NAMES[c.name] for c in chans]!r}\nsample_rate_hz = {fs!r}\n'.replace("'", '"')
+    for c in chans:
+        mapping += f'[analog.channels.{c.name}]\ncolumn = "{NAMES[c.name]}"\nquantise_step = {step!r}\n'
+    (tmp_path / "m.toml").write_text(mapping)
+    src = CsvSource(path, tmp_path / "m.toml")
+    adc = [b for b in src.blocks()]
+    assert adc[0].codes.dtype == np.int16 and adc[0].channels[0].volts_per_code == step
+    assert np.array_equal(_cat(adc, "codes"), codes)
+    assert [b.first_sample for b in adc] == list(range(0, codes.shape[0], int(round(0.1 * fs))))
+
+
+def test_column_names_are_used_as_written(tmp_path):
+    p = tmp_path / "scope.csv"
+    p.write_text('"Time [s]","Pressure [V]",Speed (rpm)\n0,1.5,1000\n1e-4,1.25,1001\n2e-4,-0.5,1002\n')
+    table = TextTable(p)
+    assert table.columns == ["Time [s]", "Pressure [V]", "Speed (rpm)"] and table.delimiter_name == "comma"
+    assert np.array_equal(table.read(["Pressure [V]"])["Pressure [V]"], [1.5, 1.25, -0.5])
+    p.write_text("Logger X v2.1\nexported 2026-12-17\n" + p.read_text().replace(",", ";").replace(".", ","))
+    table = TextTable(p, skip_rows=2, decimal=",")
+    assert table.columns == ["Time [s]", "Pressure [V]", "Speed (rpm)"] and table.delimiter_name == "semicolon"
+    assert np.array_equal(table.read(["Time [s]"])["Time [s]"], [0.0, 1e-4, 2e-4])
+
+
+def _table_file(path, rng, n, delimiter=",", decimal="."):
+    x = rng.standard_normal((n, 3)) * np.array([1e-3, 10.0, 1e5])
+    return _write(path, ["a[V]", "b", "c"], list(x.T), delimiter, decimal), x
+
+
+@pytest.mark.parametrize("delimiter, decimal", [(",", "."), ("\t", ","), (" ", ".")])
+def test_chunked_reader_equals_one_shot_and_python(tmp_path, delimiter, decimal):
+    path, x = _table_file(tmp_path / "t.txt", np.random.default_rng(1), 5000, delimiter, decimal)
+    whole = TextTable(path, decimal=decimal, chunk_bytes=10**9).read(["c", "a[V]"])
+    for rows in (1, 7, 1000):
+        part = TextTable(path, decimal=decimal, chunk_bytes=rows).read(["c", "a[V]"])
+        assert all(part[k].tobytes() == whole[k].tobytes() for k in whole)
+    lines = path.read_text().splitlines()[1:]
+    py = np.array([[float(f.replace(",", ".")) for f in (ln.split() if delimiter == " " else ln.split(delimiter))]
+                   for ln in lines])
+    assert whole["c"].tobytes() == py[:, 2].tobytes() and np.array_equal(py, x)
+
+
+def test_import_blocks_do_not_depend_on_the_chunk_size(sim, tmp_path):
+    _, rec = sim
+    v, chans, fs, _ = _volts(rec, noise_v=1e-3)
+    t = np.arange(v.shape[0]) / fs
+    path = _write(tmp_path / "e.csv", ["Time [s]", *[NAMES[c.name] for c in chans]], [t, *v.T], ",")
+    got = []
+    for rows in (4099, 10**9):
+        m = tmp_path / f"m{rows}.toml"
+        m.write_text(f'[csv]\ntime_column = "Time [s]"\nchunk_bytes = {rows}\n' + "".join(
+            f'[analog.channels.{c.name}]\ncolumn = "{NAMES[c.name]}"\n' for c in chans))
+        got.append(list(CsvSource(path, m).blocks()))
+    assert len(got[0]) == len(got[1]) > 5
+    for a, b in zip(*got):
+        assert a.first_sample == b.first_sample and a.codes.tobytes() == b.codes.tobytes()
+        assert a.sample_rate_hz == b.sample_rate_hz
+
+
+@pytest.mark.slow
+def test_large_file_is_read_in_bounded_memory(tmp_path):
+    n = 2_000_000
+    path = tmp_path / "big.csv"
+    pool = [f"{x:.6f}" for x in np.random.default_rng(2).standard_normal(4096)]
+    with open(path, "w") as f:
+        f.write("Time [us],Pressure [V],MAP [V]\n")
+        f.writelines(f"{10 * i},{pool[i & 4095]},{pool[(7 * i) & 4095]}\n" for i in range(n))
+    size = path.stat().st_size
+    m = tmp_path / "m.toml"
+    m.write_text('[csv]\ntime_column = "Time [us]"\ntime_unit = "us"\n[analog.channels.p_cyl1]\n'
+                 'column = "Pressure [V]"\n[analog.channels.p_man]\ncolumn = "MAP [V]"\n')
+    tracemalloc.start()
+    rows, last, check = 0, None, 0.0
+    for b in CsvSource(path, m).blocks():
+        rows += len(b)
+        check += float(b.codes[:, 1].sum())
+        last = b
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert rows == n and last.first_sample + len(last) == n and last.sample_rate_hz == pytest.approx(1e5, rel=1e-12)
+    expect = sum(float(pool[(7 * i) & 4095]) for i in range(4096)) * (n // 4096) + sum(
+        float(pool[(7 * i) & 4095]) for i in range(n - n % 4096, n))
+    assert check == pytest.approx(expect, rel=1e-9)
+    print(f"file {size / 1e6:.1f} MB, traced peak {peak / 1e6:.1f} MB")
+    assert size > 40e6 and peak < size / 5, (size, peak)
+
+
+def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text('[csv]\ntime_column = "Time [s]"\n[analog.channels.p_cyl1]\ncolumn = "Pressure [V]"\n')
+    rows = "".join(f"{i * 1e-4:.4f},{np.sin(i):.5f}\n" for i in range(40))
+    cases = {
+        "word.csv": (rows + "0.0040,high\n", r"word\.csv: line 42, column 'Pressure \[V\]': 'high' is not a number"),
+        "gap.csv": (rows + "0.0050,0.1\n",
+                    r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
+        "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, expected 2"),
+        "empty.csv": (rows + "0.0040,\n", r"empty\.csv: line 42, column 'Pressure \[V\]': '' is not a number"),
+        "nan.csv": (rows + "0.0040,nan\n", r"nan\.csv: line 42, column 'Pressure \[V\]': nan is not a finite"),
+    }
+    for name, (body, msg) in cases.items():
+        p = tmp_path / name
+        p.write_text("Time [s],Pressure [V]\n" + body)
+        with pytest.raises(SourceError, match=msg):
+            list(CsvSource(p, m).blocks())
+    p = tmp_path / "names.csv"
+    p.write_text("Time [s],P [V]\n" + rows)
+    with pytest.raises(SourceError, match=r"mapped column 'Pressure \[V\]' \(analog.channels.p_cyl1\) is not in the "
+                                          r"file; its columns: 'Time \[s\]', 'P \[V\]'"):
+        CsvSource(p, m)
+    m.write_text('[csv]\ntime_column = "Time [s]"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\nquantise_step = 1e-5\n')
+    with pytest.raises(SourceError, match=r"analog.channels.p_cyl1: quantise_step = 1e-05 gives codes from -99999 to "
+                                          r"99991, outside int16"):
+        list(CsvSource(p, m).blocks())
+    m.write_text('[csv]\ndelimiter = "|"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\n')
+    with pytest.raises(SourceError, match=r"csv.delimiter = '\|'; use one of"):
+        CsvSource(p, m)
+    m.write_text('[csv]\ntime_column = "Time [s]"\nseparator = ";"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\n')
+    with pytest.raises(SourceError, match=r"unknown key\(s\) separator in \[csv\]"):
+        CsvSource(p, m)
+    assert main(["import", str(tmp_path / "word.csv"), "--map", str(tmp_path / "m.toml"), "-o",
+                 str(tmp_path / "o.mcap"), "-q"]) == 2
+
+
+def _edge_list(times_by_channel, t_end):
+    """A logic analyser's export: a row at every change of any channel, 0/1 levels of all.
+
+    Each channel rises at its edge times and falls half way to its next edge."""
+    events = []
+    for c, t in enumerate(times_by_channel):
+        fall = np.concatenate([(t[:-1] + t[1:]) / 2, [min(t[-1] + 1e-4, t_end)]])
+        events += [(x, c, 1) for x in t] + [(x, c, 0) for x in fall]
+    events.sort()
+    level = [0] * len(times_by_channel)
+    rows = [(0.0, *level)]
+    for x, c, lv in events:
+        level[c] = lv
+        rows.append((x, *level))
+    return rows
+
+
+def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
+    d, rec = sim
+    tb = 80e6
+    trig = int(_ticks(rec, "rev")[0])
+    t_edges = {r: np.mod(_ticks(rec, r).astype(np.int64) - trig, 2**32) / tb for r in ("rev", "deg")}
+    q = 2e-9  # a 500 MS/s analyser
+    t_q = {r: np.round(t / q) * q for r, t in t_edges.items()}
+    rows = _edge_list([t_q["rev"]], t_q["deg"][-1] + 1e-3)
+    with open(tmp_path / "index.csv", "w") as f:  # the 1 ppr channel: one file
+        f.write("Time [s],Channel 0\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    rows = _edge_list([t_q["deg"]], t_q["deg"][-1] + 1e-3)
+    with open(tmp_path / "marks.csv", "w") as f:  # the 360 ppr channel: a file beside it
+        f.write("Time [s],Channel 1\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    (tmp_path / "m.toml").write_text(
+        '[csv]\ntime_column = "Time [s]"\n'
+        '[edges.rev]\ncolumn = "Channel 0"\nkind = "encoder"\n'
+        '[edges.deg]\ncolumn = "Channel 1"\nkind = "encoder"\nfile = "marks.csv"\n')
+    out = tmp_path / "la.mcap"
+    assert main(["import", str(tmp_path / "index.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+    imp = open_recording(out)
+    for r in ("rev", "deg"):
+        got = np.mod(_ticks(imp, r).astype(np.int64) - int(_ticks(imp, "rev")[0]), 2**32) / tb
+        assert got.shape == t_edges[r].shape
+        assert np.abs(got - t_edges[r]).max() <= 1 / tb + q  # counter tick + analyser quantisation
+    assert main(["process", str(out), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    a = open_recording(d / "run_p.mcap").blocks("/derived/kinematics")
+    b = open_recording(tmp_path / "la_p.mcap").blocks("/derived/kinematics")
+    wa, wb = _cat(a, "omega_rad_s"), _cat(b, "omega_rad_s")
+    assert wa.shape == wb.shape and wa.size > 3000
+    rel = np.abs(wb / wa - 1)
+    print(f"edge list: crank speed max relative difference {rel.max():.2e}")
+    assert rel.max() < 2e-4 and rel.max() > 0, rel.max()
+
+
+def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
+    rpm = 2400.0
+    pitch_s = 60.0 / rpm / 60  # 6 deg
+    k = np.arange(60 * 20)
+    present = k[(k % 60) < 58]  # teeth 58, 59 missing
+    t = 1e-3 + present * pitch_s * (1 + 0.02 * np.sin(2 * np.pi * present / 600))
+    rows = _edge_list([t], t[-1] + 1e-3)
+    p = tmp_path / "crank.txt"
+    p.write_text("t\tch\n" + "".join(f"{r[0]:.9f}\t{r[1]}\n" for r in rows))
+    m = tmp_path / "m.toml"
+    m.write_text('[csv]\ntime_column = "t"\nchunk_bytes = 301\n[edges.crank]\ncolumn = "ch"\nteeth = 60\nmissing = 2\n')
+    blocks = list(CsvSource(p, m, block_s=0.01).blocks())
+    ticks = _cat(blocks, "ticks")
+    gap = _cat(blocks, "gap")
+    assert ticks.size == present.size and [b.first_tooth for b in blocks] == list(
+        np.cumsum([0] + [len(b) for b in blocks[:-1]]))
+    assert np.array_equal(np.flatnonzero(gap), np.flatnonzero(present % 60 == 0)[1:])
+    assert np.abs(ticks / 80e6 - t).max() <= 1 / 80e6 + 1e-9
+
+
+def _doc_tomls(section):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "importing.md").read_text()
+    body = text.split(f"## {section}\n", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```toml\n(.*?)```", body, re.S)
+
+
+def test_the_text_mappings_of_the_docs_work(tmp_path):
+    bench, edges = _doc_tomls("Text and CSV exports")
+    n = 4000
+    t = np.arange(n) * 5e-5
+    deg = (4291967296 + np.arange(n // 2) * 13333) % 2**32
+    rev = deg[::360]
+    cols = [t, np.sin(t * 100), 1.6 + 0 * t, rev.astype(float), deg.astype(float)]
+    path = _write(tmp_path / "export.txt", ["Time [s]", "Pressure 1 [V]", "MAP [V]", "rev ticks", "deg ticks"],
+                  cols, "\t", fmt="%.10g")
+    (tmp_path / "bench.toml").write_text(bench)
+    blocks = list(CsvSource(path, tmp_path / "bench.toml").blocks())
+    adc = [b for b in blocks if type(b).__name__ == "AnalogBlock"]
+    assert np.array_equal(_cat(adc, "codes")[:, 0], np.array([float(f"{v:.10g}") for v in cols[1]]))
+    assert adc[0].channels[0].unit_per_volt == 15.0 and adc[0].sample_rate_hz == pytest.approx(2e4)
+    ticks = _cat([b for b in blocks if getattr(b, "channel", "") == "deg"], "ticks")
+    assert np.array_equal(ticks, deg.astype(np.uint32))
+    tooth = 1e-3 + np.arange(200) * 4e-4
+    tooth = tooth[(np.arange(200) % 60) < 58]
+    rows = _edge_list([tooth], tooth[-1] + 1e-3)
+    (tmp_path / "wheel.csv").write_text("Time [s],Channel 1\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    rows = _edge_list([tooth[::58]], tooth[-1] + 1e-3)
+    (tmp_path / "index.csv").write_text("Time [s],Channel 0\n" + "".join(f"{r[0]:.9f},{r[1]}\n" for r in rows))
+    (tmp_path / "edges.toml").write_text(edges)
+    blocks = list(CsvSource(tmp_path / "wheel.csv", tmp_path / "edges.toml").blocks())
+    teeth = [b for b in blocks if type(b).__name__ == "ToothBlock"]
+    assert sum(len(b) for b in teeth) == tooth.size and _cat(teeth, "gap").sum() == 3
+    assert sum(len(b) for b in blocks if type(b).__name__ == "CounterBlock") == tooth[::58].size

@@ -1,0 +1,229 @@
+"""Motored mode of the simulator and `crankpress tdc`: the index-to-TDC angle from motored cycles."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim import combustion as cb
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.motored import GAMMA_300K, GAMMA_SLOPE_PER_K, motored_closed_pressure_bar
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.engine_description import set_tdc_offset_text as set_tdc_offset
+from crankpress.recording.reader import open_recording
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: A smaller three-cylinder engine than the simulator's default (999 cc, 71.9 x 82 mm).
+OTHER_ENGINE = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
+                "crank_train": {"j0_kg_m2": 0.09}}
+
+
+# ---- the simulator's motored cycle --------------------------------------------------------------
+def _reference_closed_phase(geom, mot, r_gas, theta_deg, speed_rpm, p_ivc_bar, p_cc_bar):
+    """The same first law (Woschni heat loss, blow-by, gamma(T)) written independently, by scipy."""
+    omega = speed_rpm * math.pi / 30.0
+    sp = 2.0 * geom.stroke_m * speed_rpm / 60.0
+    cd_a = mot.blowby_discharge_coefficient * mot.blowby_area_mm2 * 1e-6
+
+    def rhs(th_rad, y):
+        t, m = y
+        th = math.degrees(th_rad)
+        v = float(geom.cylinder_volume_m3(th))
+        dv = float(geom.dvolume_dtheta_m3_per_rad(th))
+        p = m * r_gas * t / v
+        g = min(max(GAMMA_300K - GAMMA_SLOPE_PER_K * (t - 300.0), 1.30), 1.40)
+        h = mot.heat_transfer_scale * 3.26 * geom.bore_m ** -0.2 * (p / 1e3) ** 0.8 * t ** -0.55 * (
+            mot.woschni_c1 * sp) ** 0.8
+        area = 2.0 * geom.piston_area_m2 + math.pi * geom.bore_m * v / geom.piston_area_m2
+        dq = h * area * (mot.wall_temperature_k - t) / omega
+        dm_out = 0.0  # the rings leak out only (none back in while below the crankcase pressure)
+        if p > p_cc_bar * 1e5:
+            pr = max(p_cc_bar * 1e5 / p, (2.0 / (g + 1.0)) ** (g / (g - 1.0)))  # choked below critical
+            psi = math.sqrt(2 * g / (g - 1) * (pr ** (2 / g) - pr ** ((g + 1) / g)))
+            dm_out = cd_a * p / math.sqrt(r_gas * t) * psi / omega
+        return [(-p * dv + dq - r_gas * t * dm_out) / (m * r_gas / (g - 1.0)), -dm_out]
+
+    th = np.radians(theta_deg)
+    t0 = mot.ivc_temperature_k
+    m0 = p_ivc_bar * 1e5 * float(geom.cylinder_volume_m3(theta_deg[0])) / (r_gas * t0)
+    sol = solve_ivp(rhs, (th[0], th[-1]), [t0, m0], t_eval=th, rtol=1e-10, atol=[1e-8, 1e-14], method="DOP853")
+    t, m = sol.y
+    return m * r_gas * t / geom.cylinder_volume_m3(theta_deg) * 1e-5
+
+
+def test_motored_kernel_matches_a_scipy_integration_of_the_first_law():
+    cfg = SimConfig().replace(**OTHER_ENGINE, motored={"wall_temperature_k": 450.0, "blowby_area_mm2": 0.8})
+    geom, mot = cfg.engine.geometry(), cfg.motored
+    theta = np.arange(-140.0, 140.0 + 1e-9, 0.1)
+    p = motored_closed_pressure_bar(geom, mot, 287.0, theta, 1300.0, 0.95, 1.0)
+    p_ref = _reference_closed_phase(geom, mot, 287.0, theta, 1300.0, 0.95, 1.0)
+    assert np.max(np.abs(p - p_ref) / p_ref) < 1e-7
+    # without losses the trace is symmetric about TDC; with them the peak comes first
+    lossless = motored_closed_pressure_bar(geom, mot.__class__(heat_transfer_scale=0.0, blowby_area_mm2=0.0),
+                                           287.0, theta, 1300.0, 0.95, 1.0)
+    i0 = int(np.argmin(np.abs(theta)))
+    assert np.max(np.abs(lossless[i0 - 600:i0 + 1] - lossless[i0:i0 + 601][::-1])) < 1e-9 * lossless.max()
+    assert np.argmax(p) < i0
+
+
+@pytest.mark.parametrize("overrides", [{}, OTHER_ENGINE], ids=["default engine", "other engine"])
+def test_motored_loss_angle_is_realistic_and_grows_at_lower_speed(overrides):
+    cfg = SimConfig().replace(**overrides)
+    theta = cb.local_angle_table_deg(cfg.combustion.table_step_deg)
+    loss = {}
+    for rpm in (1000.0, 2000.0):
+        trace = cb.motored_trace_bar(cfg.engine.geometry(), cfg.gas_exchange, cfg.motored, theta, rpm, 1.0)
+        loss[rpm] = -float(cb.cycle_metrics(cfg.engine.geometry(), theta, trace)["theta_pmax_deg"][0])
+    assert 0.4 <= loss[2000.0] < loss[1000.0] <= 1.3  # Pmax before TDC by the literature's loss angles
+
+
+def test_motored_test_bed_is_driven_by_the_dyno(tmp_path):
+    (tmp_path / "bed.toml").write_text("[combustion]\nmotored = true\n")
+    bed = SimTestBed.from_options(config=tmp_path / "bed.toml", rpm=1500.0, cycles=2, sample_rate=20e3)
+    assert bed.mode == "motored" and bed.load_nm < 0.0  # brake torque negative: the dyno drives
+    md = bed.metadata()
+    assert md["test_point"]["mode"] == "motored" and md["simulator"]["combustion"]["motored"] is True
+    # the brake torque is the indicated (negative, losses + pumping) minus the friction torque
+    g = bed.geometry
+    indicated = md["test_point"]["imep_net_bar"] * 1e5 * g.displacement_m3 / (4 * math.pi)
+    assert bed.load_nm == pytest.approx(indicated - md["test_point"]["friction_torque_nm"], rel=1e-12)
+    assert md["test_point"]["imep_net_bar"] < 0.0
+    record(bed, tmp_path / "m.mcap", progress=False)
+    rec = open_recording(tmp_path / "m.mcap")
+    truth = rec.blocks("/truth/cycles")
+    assert truth and all(t.heat_j == 0.0 and -1.3 < t.theta_pmax_deg < -0.3 for t in truth)
+    speed_rpm = np.concatenate([k.omega_rad_s for k in rec.blocks("/truth/kinematics")]) * 30 / math.pi
+    assert abs(speed_rpm.mean() - 1500.0) < 15.0  # held at the set point by the dyno
+
+
+# ---- crankpress tdc ------------------------------------------------------------------------------
+def _record_motored(path, phi_deg, rpm, overrides=(), seed=1):
+    cfg = SimConfig().replace(encoder={"index_angle_deg": phi_deg}, **dict(overrides))
+    (path.parent / f"{path.stem}.toml").write_text(cfg.to_toml())
+    assert main(["record", "--config", str(path.parent / f"{path.stem}.toml"), "--motored", "--rpm", str(rpm),
+                 "--cycles", "12", "--seed", str(seed), "--sample-rate", "25000", "-o", str(path), "-q"]) == 0
+
+
+def _tdc_cli(*args):
+    return subprocess.run([sys.executable, "-m", "crankpress", "tdc", *map(str, args)], capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def motored(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tdc")
+    cases = {"a": (-1.2, 1000.0, {}), "b": (0.4, 2000.0, OTHER_ENGINE), "c": (1.9, 1000.0, OTHER_ENGINE)}
+    for name, (phi, rpm, over) in cases.items():
+        _record_motored(d / f"{name}.mcap", phi, rpm, over)
+    return d, cases
+
+
+@pytest.mark.slow
+def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
+    d, cases = motored
+    # case c goes through a user's engine description: its other lines and comments survive
+    user = ("# my engine\n[engine]\nname = \"test engine\"   # three cylinders\nbore_mm = 71.9\nstroke_mm = 82.0\n"
+            "conrod_mm = 137.5\ncompression_ratio = 10.5\n"
+            "tdc_offset_deg = 0.0   # to be measured\n\n[operating_point]\nspeed_rpm = 1000.0\n")
+    (d / "user.toml").write_text(user)
+    for name, (phi, _rpm, _over) in cases.items():
+        extra = ["--engine", d / "user.toml"] if name == "c" else []
+        r = _tdc_cli(d / f"{name}.mcap", *extra, "-o", d / f"{name}_engine.toml")
+        assert r.returncode == 0, r.stderr
+        assert "thermodynamic loss angle" in r.stdout and "curve symmetry" in r.stdout
+        found = tomllib.loads((d / f"{name}_engine.toml").read_text())["engine"]["tdc_offset_deg"]
+        assert abs(found - phi) < 0.1, (name, found, phi, r.stdout)
+    out = (d / "c_engine.toml").read_text()
+    assert out == user.replace("tdc_offset_deg = 0.0", f"tdc_offset_deg = {found:.3f}")
+    minimal = tomllib.loads((d / "b_engine.toml").read_text())["engine"]
+    assert minimal["bore_mm"] == pytest.approx(71.9) and minimal["compression_ratio"] == 10.5
+
+
+def test_tdc_refuses_a_fired_recording(tmp_path, capsys):
+    record(SimTestBed(speed_rpm=1200.0, load_nm=15.0, cycles=5, seed=2,
+                      config=SimConfig().replace(adc={"sample_rate_hz": 25e3})), tmp_path / "fired.mcap",
+           progress=False)
+    assert main(["tdc", str(tmp_path / "fired.mcap"), "-o", str(tmp_path / "engine.toml")]) == 2
+    err = capsys.readouterr().err
+    assert not (tmp_path / "engine.toml").exists()
+    assert "fired cycle" in err and "test_point.mode is 'test_point'" in err and "--motored" in err
+
+
+def test_tdc_exits_non_zero_when_the_methods_disagree(motored, capsys):
+    d, _ = motored
+    assert main(["tdc", str(d / "a.mcap"), "--tolerance", "0.0001", "-o", str(d / "never.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "differ by" in err and "--tolerance" in err and not (d / "never.toml").exists()
+
+
+@pytest.mark.parametrize("text, expect", [
+    ("[engine]\nbore_mm = 79.0\n", "[engine]\ntdc_offset_deg = 0.512"),
+    ("[engine]\ntdc_offset_deg=1   # old\n[encoder]\ntdc_offset_deg = 7\n", "[engine]\ntdc_offset_deg=0.512   # old\n"
+     "[encoder]\ntdc_offset_deg = 7\n"),
+    ("[encoder]\nppr = 360\n", "[encoder]\nppr = 360\n\n[engine]\ntdc_offset_deg = 0.512"),
+])
+def test_set_tdc_offset_edits_only_that_line(text, expect):
+    out = set_tdc_offset(text, 0.5123)
+    assert out.startswith(expect)
+    assert tomllib.loads(out)["engine"]["tdc_offset_deg"] == 0.512
+
+
+def _synthetic_record(phi_deg, o0_deg, step=0.1, n_cycles=5):
+    """The simulator's exact motored trace (other engine, 1500 rpm) on every cylinder of a continuous
+    record in the frame processed with offset ``o0`` of an engine whose index lies ``phi`` after TDC."""
+    cfg = SimConfig().replace(**OTHER_ENGINE)
+    geom = cfg.engine.geometry()
+    table = cb.local_angle_table_deg(0.1)
+    motored = cb.motored_trace_bar(geom, cfg.gas_exchange, cfg.motored, table, 1500.0, 1.0)[0]
+    psi = step * np.arange(int(n_cycles * 720 / step))  # the record's frame: theta_true - phi + o0
+    p = np.empty((psi.size, 3))
+    for c, tdc in enumerate(geom.firing_tdc_deg):
+        local = np.mod(psi + phi_deg - o0_deg - tdc + 360.0, 720.0) - 360.0
+        p[:, c] = motored[np.rint((local + 360.0) / 0.1).astype(np.int64)]
+    return cfg, geom, table, motored, p
+
+
+def test_offsets_follow_the_processing_frame_and_bad_cycles_are_rejected():
+    """A record processed with offset 0.3 deg of an engine whose index lies 1.0 deg after TDC: every
+    cylinder's TDC appears 0.7 deg early; one hole, one fired cycle."""
+    from crankpress.process.tdc import tdc_from_pressure
+
+    phi_deg, o0_deg, step = 1.0, 0.3, 0.1
+    cfg, geom, table, motored, p = _synthetic_record(phi_deg, o0_deg, step)
+    fired = cb.pressure_traces_bar(geom, cfg.combustion, cfg.gas_exchange, table, 0.5, np.array([350.0]),
+                                   np.array([-20.0]), np.array([55.0]))[0]
+    fired_at = int(round((3 * 720 + 480 - (phi_deg - o0_deg)) / step))  # cylinder 3, cycle 3
+    p[fired_at - 3600:fired_at + 3600, 2] = fired[:7200]
+    hole = int(round((2 * 720 + 240) / step))  # cylinder 2, cycle 2
+    p[hole - 50:hole + 50, 1] = np.nan
+    p += np.random.default_rng(5).normal(0.0, 0.02, p.shape)
+    res = tdc_from_pressure(geom, 0, step, p, processing_offset_deg=o0_deg)
+    reasons = {(k, c): r for k, c, r in res.rejected}
+    assert reasons[(2, 2)].startswith("incomplete trace") and reasons[(3, 3)].startswith("fired cycle")
+    assert len(reasons) == 2 and res.thermodynamic.n == 12  # 4 + 5 + 5 TDCs with +-180 deg in the record
+    for method in (res.thermodynamic, res.symmetry):
+        assert abs(method.mean_deg - phi_deg) < 0.1
+        assert all(abs(np.mean(v) - phi_deg) < 0.1 for v in method.per_cylinder.values())
+    assert abs(res.symmetry_raw.mean_deg - phi_deg) > 0.4  # the raw axis is biased by the losses
+    truth_loss = float(cb.cycle_metrics(geom, table, motored[None])["theta_pmax_deg"][0])
+    assert abs(res.loss_angle.mean_deg - truth_loss) < 0.1
+
+
+def test_a_large_offset_is_found_around_the_expected_one():
+    from crankpress.process.tdc import tdc_from_pressure
+
+    _, geom, _, _, p = _synthetic_record(23.7, 0.0, 0.2, n_cycles=3)
+    p = p + np.random.default_rng(6).normal(0.0, 0.02, p.shape)
+    lost = tdc_from_pressure(geom, 0, 0.2, p)  # sought around TDC in the index frame: too far
+    assert lost.thermodynamic.n == 0 and all("not a motored compression" in r for _, _, r in lost.rejected)
+    res = tdc_from_pressure(geom, 0, 0.2, p, expected_offset_deg=25.0)  # e.g. an engine file's rough value
+    assert res.thermodynamic.n >= 6 and abs(res.offset_deg - 23.7) < 0.1 and abs(res.symmetry.mean_deg - 23.7) < 0.1

@@ -1,0 +1,53 @@
+"""The format document carries the schemas the code writes, the defaults its readers use, and the
+example in it runs."""
+
+import ast
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+
+from crankpress.recording import blocks as B
+from crankpress.recording.codec import BLOCK_CLASSES
+from crankpress.recording.recorder import Recorder
+from crankpress.recording.schema import proto_text
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "recording-format.md"
+
+
+def test_doc_has_current_schema():
+    assert proto_text().strip() in DOC.read_text()
+
+
+def test_doc_reader_example_runs(tmp_path, monkeypatch):
+    ticks = np.arange(10, dtype=np.uint32) * 13333
+    with Recorder(tmp_path / "run.mcap") as rec:
+        rec.write(B.CounterBlock("deg", B.CounterKind.EDGE_TIMESTAMP, 80e6, 32, 0, ticks, 0.0))
+    code = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)[-1]
+    monkeypatch.chdir(tmp_path)
+    scope = {}
+    exec(code, scope)
+    assert np.array_equal(scope["ticks"], ticks)
+
+
+def test_doc_lists_the_defaults_of_fields_an_older_file_may_lack():
+    """The table of defaults in "Field numbers and schema evolution" is the blocks' own."""
+    expect = {}
+    for name, cls in BLOCK_CLASSES.items():
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                expect[(name, f.name)] = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                expect[(name, f.name)] = f.default_factory()
+    rows = re.findall(r"^\| `(\w+)` \| `(\w+)` \| `([^`]+)` \|$", DOC.read_text(), re.M)
+    assert {(m, f): ast.literal_eval(v) for m, f, v in rows} == expect
+    assert len(expect) == 7
+
+
+def test_doc_indexed_read_figure_names_the_bench():
+    text = DOC.read_text()
+    assert "python bench/bench_reader.py --file run.mcap" in text
+    assert (DOC.parents[1] / "bench" / "bench_reader.py").is_file()
+    gain = re.search(r"\| `/testbed/setpoint` \| 1 \(first chunk only\) \| (\d+) ms \| ([\d.]+) ms \| (\d+)x \|", text)
+    assert gain and float(gain[1]) / float(gain[2]) > 10
