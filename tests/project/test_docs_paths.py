@@ -68,7 +68,8 @@ def test_every_path_in_the_docs_exists(doc):
     assert missing == [], f"{doc.relative_to(ROOT)} names files that do not exist: {missing}"
 
 
-@pytest.mark.parametrize("doc", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("doc", [d for d in DOCS if d.name != "CHANGELOG.md"],  # history names old modules
+                         ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_module_in_the_docs_exists(doc):
     names = sorted({m.group(1).rstrip(".") for m in MODULE.finditer(doc.read_text())})
     missing = [n for n in names if not _resolves(n)]
