@@ -2,7 +2,6 @@
 
 from crankpress.model.baselines import AverageCycle, PhysicalInverse, TeacherForced
 from crankpress.model.estimator import CyclePosition, Estimator
-from crankpress.model.io import load_model, save_model
 from crankpress.model.narx import (
                                    NarxConfig,
                                    NarxModel,
@@ -17,5 +16,4 @@ from crankpress.model.ragd import RagdConfig, RagdEstimator, TrainResult, train_
 
 __all__ = ["Estimator", "CyclePosition", "RagdEstimator", "TeacherForced", "PhysicalInverse", "AverageCycle",
            "NarxConfig", "NarxModel", "NarxState", "Scaling", "init_model", "initial_state",
-           "predict_closed_loop", "predict_stream", "RagdConfig", "TrainResult", "train_ragd",
-           "save_model", "load_model"]
+           "predict_closed_loop", "predict_stream", "RagdConfig", "TrainResult", "train_ragd"]

@@ -19,15 +19,16 @@ Example
 -------
 >>> import tempfile
 >>> import numpy as np
->>> from crankpress.model.io import save_model, load_model
+>>> from crankpress.model.io import model_document, model_from_document, read_document, write_document
 >>> from crankpress.model.narx import NarxConfig, Scaling, init_model
 >>> u = np.sin(np.linspace(0, 20, 200))[:, None]
 >>> model = init_model(NarxConfig(n_hidden=3), Scaling.fit(u, np.cos(np.linspace(0, 20, 200))), seed=0)
 >>> tmp = tempfile.TemporaryDirectory()
->>> json_path = save_model(Path(tmp.name) / "narx_1000rpm", model, provenance={"recording": "run.mcap"})
+>>> doc = {**model_document(model), "provenance": {"recording": "run.mcap"}}
+>>> json_path = write_document(Path(tmp.name) / "narx_1000rpm", doc)
 >>> json_path.name, sorted(p.name for p in json_path.parent.iterdir())
 ('narx_1000rpm.json', ['narx_1000rpm.json', 'narx_1000rpm.npz'])
->>> model2 = load_model(json_path)
+>>> model2 = model_from_document(read_document(json_path), str(json_path))
 >>> np.array_equal(model2.W, model.W) and np.array_equal(model2.V, model.V)
 True
 >>> tmp.cleanup()
@@ -56,7 +57,7 @@ PathLike = str | Path
 #: Files a model file must not overwrite (None entries are skipped).
 Inputs = Sequence[PathLike | None]
 
-__all__ = ["FORMAT", "FORMAT_PRIOR", "save_model", "load_model", "ModelFileError", "model_document",
+__all__ = ["FORMAT", "FORMAT_PRIOR", "ModelFileError", "model_document",
            "model_from_document", "write_document", "read_document", "BUNDLE_LAYOUT", "save_bundle_files",
            "load_bundle_files", "bundle_paths"]
 
@@ -237,39 +238,6 @@ def check_model(model: NarxModel, name: str = "model") -> None:
         raise ModelFileError(f"{name}: scaling.target_scale_bar = {s.target_scale_bar}; it must be finite and > 0")
     if not np.isfinite(s.target_offset_bar):
         raise ModelFileError(f"{name}: scaling.target_offset_bar = {s.target_offset_bar}; it must be finite")
-
-
-def save_model(path: PathLike, model: NarxModel, provenance: dict[str, Any] | None = None) -> Path:
-    """Write ``<stem>.json`` and ``<stem>.npz``.
-
-    Parameters
-    ----------
-    path : str or Path
-        Stem (``.json``/``.npz`` suffix optional).
-    model : NarxModel
-    provenance : dict, optional
-        Plain data (source recording, encoder calibration, git commit, ...).
-
-    Returns
-    -------
-    Path
-        The JSON file.
-    """
-    return write_document(path, {**model_document(model), "provenance": _plain(provenance or {})})
-
-
-def load_model(path: PathLike) -> NarxModel:
-    """Read a model written by :func:`save_model` (``allow_pickle=False``).
-
-    Raises
-    ------
-    ModelFileError
-        Missing file, wrong format tag, missing key or wrong array shapes.
-    """
-    json_path, _ = _paths(path)
-    doc = read_document(json_path)
-    doc.setdefault("provenance", {})
-    return model_from_document(doc, str(json_path))
 
 
 # ---- bundles -----------------------------------------------------------------------

@@ -5,8 +5,9 @@ import json
 
 import numpy as np
 import pytest
+from helpers.model_files import load_model, save_model
 
-from crankpress.model.io import ModelFileError, load_model, save_model
+from crankpress.model.io import ModelFileError
 from crankpress.model.narx import NarxConfig, Scaling, init_model
 from crankpress.process.calibration import MAX_MARK_ERROR_PITCH, CalibrationError, EncoderCalibration
 

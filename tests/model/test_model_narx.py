@@ -5,8 +5,9 @@ import zipfile
 
 import numpy as np
 import pytest
+from helpers.model_files import load_model, save_model
 
-from crankpress.model.io import ModelFileError, load_model, save_model
+from crankpress.model.io import ModelFileError
 from crankpress.model.kernels import CL_BLOCK
 from crankpress.model.narx import (
     NarxConfig,

@@ -10,11 +10,12 @@ import json
 
 import numpy as np
 import pytest
+from helpers.model_files import load_model
 from helpers.synth import synthetic_cycles
 
 from crankpress.model.baselines import LaggedInverse
 from crankpress.model.estimator import EstimatorKind
-from crankpress.model.io import FORMAT_PRIOR, ModelFileError, load_model
+from crankpress.model.io import FORMAT_PRIOR, ModelFileError
 from crankpress.model.narx import NarxConfig, Scaling, predict_closed_loop
 from crankpress.model.ragd import RagdConfig, RagdEstimator, train_narx
 from crankpress.model.workflow import PRIORS, Bundle, load_bundle, make_prior, parse_prior, prior_cli, save_bundle
