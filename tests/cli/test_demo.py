@@ -16,6 +16,9 @@ from crankpress.cli.demo import MULTI_EFFORT, MULTI_TEST_POINT
 from crankpress.cli.study import GRID_DATA_SEED, StudySettings
 from crankpress.model.workflow import METHODS
 
+#: every test shares a demo run (~30 s)
+pytestmark = pytest.mark.slow
+
 #: How the results files name the estimators (their labels), in table order.
 LABELS = tuple(k.label for k in METHODS)
 

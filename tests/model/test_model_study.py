@@ -11,6 +11,9 @@ from crankpress.cli.study import KEY_ROWS, MULTI, ROWS, SIM_ENGINES, StudySettin
 from crankpress.cli.study_report import MAP_FIGURES, beaten_by, map_acceptance, why_not_met
 from crankpress.model.workflow import METHODS
 
+#: every test shares a quick study (~20 s)
+pytestmark = pytest.mark.slow
+
 #: How the results files name the estimators (their labels), in table order.
 LABELS = tuple(k.label for k in METHODS)
 

@@ -80,6 +80,7 @@ def _send_later(frames, channel, delay_s=1.0):
     return t
 
 
+@pytest.mark.slow
 def test_record_can_with_process_writes_derived_topics(tmp_path):
     out = tmp_path / "live.mcap"
     t = _send_later(ecu(False).frames(), "i22-live")
