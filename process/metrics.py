@@ -266,6 +266,10 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
     pmax, u = _fit_peak(theta0, step, p_bar, i, h, half_width, degree)
     theta = theta0 + step * i + u * half_width
     vertex, delta = _parabola_peak(p_bar, i)
+    if not pmax > vertex:  # at or below the parabola's vertex: the fit stands whatever the noise
+        out[0] = pmax
+        out[1] = theta
+        return
     bound = vertex + PMAX_NOISE_ALLOWANCE * _noise_sigma(p_bar, max(i - h, 0), min(i + h + 1, n))
     h_min = max(2, (degree + 1) // 2)
     while pmax > bound and h > h_min:
