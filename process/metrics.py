@@ -255,11 +255,14 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
     n = p_bar.shape[0]
     ia = max(int(np.ceil((search_lo - theta0) / step - 1e-6)), 0)
     ib = min(int(np.ceil((search_hi - theta0) / step - 1e-6)), n)
-    best = np.uint64(ia)
+    k = ia
+    while k < ib - 1 and p_bar[k] != p_bar[k]:  # NaN samples never win: start at the first number
+        k += 1
+    best = np.uint64(k)
     best_v = p_bar[best]
-    for j in range(np.uint64(ia), np.uint64(ib)):  # the first maximum (the best value kept in a register)
+    for j in range(np.uint64(k), np.uint64(ib)):  # the first maximum (the best value kept in a register)
         v = p_bar[j]
-        if v > best_v or (best_v != best_v and v == v):  # NaN samples never win
+        if v > best_v:
             best, best_v = j, v
     i = int(best)
     h = max(1, int(np.round(half_width / step)))
