@@ -118,18 +118,22 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     return len(cs)
 
 
-def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], method: EstimatorKind = EstimatorKind.RAGD,
+def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], *, metadata: dict[str, Any] | None = None,
+                engine: EngineDescription | None = None, method: EstimatorKind = EstimatorKind.RAGD,
                 warn: Callable[[str], None] | None = None) -> dict[str, np.ndarray]:
-    """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for derived blocks.
+    """Arguments of :func:`crankpress.viz.log_model.log_reconstruction` for a recording's
+    derived blocks (``crankpress view --model``).
 
-    Per-cycle errors are the mean over the cylinders of that cycle. ``warn(text)`` is
-    called with each reason the cycles lie outside the model's validity range.
+    ``metadata`` and ``engine`` are the recording's (its ``RecordingInfo``): the cycles are
+    cut and scored with its engine, not the built-in one. Per-cycle errors are the mean over
+    the cylinders of that cycle. ``warn(text)`` is called with each reason the cycles lie
+    outside the model's validity range.
     """
     from ..process.dataset import cycle_set
     from .multi import outside_range, validity_of
 
     bundle = load_bundle(model_path)
-    cs = cycle_set(derived_blocks)
+    cs = cycle_set(derived_blocks, metadata=metadata, engine=engine)
     for r in outside_range(validity_of(bundle), cs)[1]:
         if warn is not None:
             warn(r)

@@ -229,18 +229,16 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
             keep = (B.Kinematics, B.CylinderPressure, B.MergedPressure, B.CycleMetrics) if model is not None else ()
             derived = [b for b in blocks if isinstance(b, keep)]
         if model is not None:
-            from ..model.multi import outside_range, validity_of
-            from ..model.predict import reconstruction_arrays
-            from ..model.workflow import load_bundle
-            from ..process.dataset import cycle_set
+            from ..model.predict import reconstruct
             from ..viz.log_model import log_reconstruction
 
-            bundle = load_bundle(model)
-            cs = cycle_set(derived, metadata=info.metadata, engine=info.engine)  # scored with the recording's engine
-            for reason in outside_range(validity_of(bundle), cs)[1]:
+            def warn(reason: str) -> None:
                 print(f"warning: {path.name}: {reason}; the model {Path(model).name} may be far off there",
                       file=sys.stderr)
-            viewer.call(log_reconstruction, **reconstruction_arrays(bundle, cs))
+
+            # scored with the recording's engine
+            arrays = reconstruct(model, derived, metadata=info.metadata, engine=info.engine, warn=warn)
+            viewer.call(log_reconstruction, **arrays)
     summary.viewer_errors = list(viewer.errors)
     summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary

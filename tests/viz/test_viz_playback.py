@@ -144,7 +144,7 @@ def test_view_model_logs_the_reconstruction_of_the_derived_blocks(tmp_path):
     for path, derived in ((processed, from_file), (raw, from_raw)):
         out = tmp_path / (path.stem + ".rrd")
         assert main(["view", str(path), "--model", str(model), "-o", str(out), "--adc-stride", "50"]) == 0
-        want = reconstruct(model, derived)
+        want = reconstruct(model, derived, metadata=open_recording(path).metadata)
         assert len(want["cycles"]) >= 10
         predicted = _logged(out, P.MODEL_PREDICTED)
         np.testing.assert_array_equal(predicted["values"], want["predicted_bar"].ravel())
