@@ -215,10 +215,10 @@ def engine_description(work: Path, engine: str, calibration: EncoderCalibration)
 
     from ..acquire.capture import record
     from ..acquire.sim.testbed import SimTestBed
-    from ..engine_description import EngineDescription, load_engine
+    from ..engine_description import load_engine
     from ..process.tdc import find_tdc_offset
+    from ..recording.info import read_info
     from ..recording.output import atomic_output
-    from ..recording.reader import open_recording
 
     cfg = sim_config(engine)
     if cfg.encoder.index_angle_deg == 0.0:
@@ -230,8 +230,8 @@ def engine_description(work: Path, engine: str, calibration: EncoderCalibration)
             _write_new(motored, lambda p: record(SimTestBed(cfg, mode="motored", speed_rpm=MOTORED_RPM,
                                                            cycles=MOTORED_CYCLES), p, progress=False))
         res = find_tdc_offset(motored, calibration=calibration, expected_offset_deg=index_guess_deg(engine))
-        desc = EngineDescription.from_metadata(open_recording(motored).metadata["engine"], origin=str(path))
-        desc = dataclasses.replace(desc, tdc_offset_deg=round(float(res.offset_deg), 3), name=f"study engine {engine}")
+        desc = dataclasses.replace(read_info(motored).engine, origin=str(path),
+                                   tdc_offset_deg=round(float(res.offset_deg), 3), name=f"study engine {engine}")
         with atomic_output(path, what="an engine description") as tmp:
             tmp.write_text(desc.to_toml())
     return load_engine(path)
