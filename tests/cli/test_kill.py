@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,6 +132,15 @@ def test_killed_command_leaves_nothing_that_looks_complete(files, blf, tmp_path,
         assert rc == -signal.SIGKILL, (rc, proc.stderr.read().decode())
         outcomes["killed"] += 1
         looks_done = [n for n in left if not n.endswith(UNFINISHED)]
+        if name == "train" and looks_done and not Path(outs[0]).exists():
+            # killed between the renames of the bundle's files: the main JSON, moved last, is
+            # absent, so the set does not load and does not look complete
+            from crankpress.model.io import ModelFileError
+            from crankpress.model.workflow import load_bundle
+
+            with pytest.raises(ModelFileError):
+                load_bundle(outs[0])
+            continue
         if looks_done:  # killed after its output was moved into place: it must be whole
             outcomes["finished"] += 1
             for out in outs:
