@@ -174,7 +174,7 @@ MAP_FIGURES = (("mean abs Pmax err %", "pmax_err_pct", "mean_abs", False),
                ("MSE bar^2", "mse_bar2", "mean", False), ("corr Pmax", "pmax_corr", None, True),
                ("mean abs IMEP err %", "imep_err_pct", "mean_abs", False),
                ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs", False))
-#: Issue 16's targets: at a trained point (unseen cycles) and at an unseen point inside the
+#: The map targets: at a trained point (unseen cycles) and at an unseen point inside the
 #: trained speed and load range, every weight seed.
 TRAINED_TARGET = {"pmax_pct": 2.0, "theta_deg": 0.5, "corr": 0.95}
 INSIDE_TARGET = {"pmax_pct": 5.0, "theta_deg": 1.5}
@@ -198,7 +198,7 @@ def inside_points(s: dict[str, Any]) -> list[tuple[float, ...]]:
 
 
 def map_acceptance(study: Study) -> list[Criterion]:
-    """Issue 16's accuracy items (:class:`Criterion` rows), per engine, every weight seed."""
+    """The map's accuracy items (:class:`Criterion` rows), per engine, every weight seed."""
     s = study["settings"]
     rows = []
     for engine in _engines(s):
@@ -239,7 +239,7 @@ def map_acceptance(study: Study) -> list[Criterion]:
 
 
 def why_not_met(study: Study) -> str:
-    """The paragraph under issue 16's acceptance rows, computed from the results: the measured
+    """The paragraph under the map's acceptance rows, computed from the results: the measured
     ranges (RAGD, the inverse model and, where scored, the lagged inverse, at the trained and
     the unseen points), which comparisons RAGD loses, and what its prior contributes."""
     s = study["settings"]
@@ -327,7 +327,7 @@ def why_not_met(study: Study) -> str:
         text += (f"On engine(s) {', '.join(swings)} the inverse model is more than three times worse at the unseen "
                  "point(s) than at any trained point: its polynomial in the pooled speeds is fitted at two speeds "
                  "only and swings between them. ")
-    text += "docs/model.md (*Issue 16: one model across the map*) records what was tried.\n"
+    text += "docs/model.md (*One model across the map*) records what was tried.\n"
     return text
 
 
@@ -500,14 +500,14 @@ def write_report(study: Study) -> str:
              "the measured cylinder pressure (docs/model.md, *Metrics*). No IMEP or MFB50 errors from crank "
              "kinematics on a multi-cylinder engine have been published, so these have no literature figure "
              "to compare with.\n")
-    L.append("## Acceptance (accuracy items of issue 5)\n")
+    L.append("## Acceptance: single operating point (the paper's protocol)\n")
     L.append("| criterion | measured (RAGD, unseen cycles) | met |\n|---|---|---|")
     for row in acceptance(study):
         L.append(f"| {row.criterion} | {row.measured} | {'yes' if row.met else '**no**'} |")
     L.append("")
     rows16 = map_acceptance(study)
     if rows16:
-        L.append("## Acceptance (accuracy items of issue 16): one model across the operating map, two engines\n")
+        L.append("## Acceptance: one model across the operating map, two engines\n")
         L.append("The multi-condition model (velocity + acceleration, trained on "
                  + ", ".join(f"{p[0]:g}/{p[1]:g}" for p in s["grid_points"])
                  + ") on each simulated engine, for every weight seed"

@@ -152,7 +152,7 @@ def test_issue16_acceptance_rows_follow_the_numbers(report):
     rows = map_acceptance(raw)
     n_inside = sum(1 for p in s["grid_test_points"] if 1000 < p[0] < 2000 and 10 < p[1] < 20)
     assert len(rows) == len(s["engines"]) * (len(s["grid_points"]) + n_inside + 1)
-    assert "## Acceptance (accuracy items of issue 16)" in text
+    assert "## Acceptance: one model across the operating map" in text
     for crit, _val, _ok in rows:
         assert f"| {crit} |" in text
     good = copy.deepcopy(raw)
