@@ -66,6 +66,11 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> Rec
             f"{src}: no crankpress recording found in it (profile {profile!r}, no '{ROOT_METADATA}' "
             f"metadata and no {PACKAGE} schema in any readable record)"
         )
+    if not any(m.name == ROOT_METADATA for _, m in res.metadata):
+        raise RecordingError(
+            f"{src}: its '{ROOT_METADATA}' metadata record (the recording's description) is damaged or "
+            f"missing; the messages cannot be made into a recording without it"
+        )
     counts = dict(messages=0, metadata=0, attachments=0, orphan_messages=0)
     last_time = 0
     schema_map: dict[int, int] = {}

@@ -335,3 +335,22 @@ def test_data_section_crc_is_checked_when_present(tmp_path):
     res = scan(path)
     assert [d.reason.split(" (")[0] for d in res.damage] == ["data section CRC mismatch"]
     assert res.kept_messages() == 1
+
+
+def test_damaged_root_metadata_is_refused(small, tmp_path):
+    """A flip in the root metadata record's name leaves the chunks readable but the recording's
+    description lost: recover refuses, naming the damaged input, and writes nothing."""
+    from crankpress.recording.recorder import ROOT_METADATA
+
+    data = bytearray(small.read_bytes())
+    name = ROOT_METADATA.encode()
+    # a Metadata record: opcode 0x0C, uint64 length, uint32 name length, the name
+    at = next(i for i in range(13, len(data)) if data[i:i + len(name)] == name and data[i - 13] == 0x0C
+              and int.from_bytes(data[i - 4:i], "little") == len(name))
+    data[at] ^= 0x01
+    bad = tmp_path / "rootless.mcap"
+    bad.write_bytes(bytes(data))
+    out = tmp_path / "out.mcap"
+    with pytest.raises(RecordingError, match=r"rootless\.mcap: its '.*' metadata record .* is damaged or missing"):
+        recover(bad, out)
+    assert not out.exists()
