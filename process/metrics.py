@@ -9,7 +9,9 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
   average the noise that the skewed peak biases it (+0.05 deg); the quartic over +-8 deg
   follows the skew (measured: max |error| 0.05 deg, 1000 rpm 10 Nm, see the docs). On a
   peak too sharp for that window (a diesel-like rise of 7 bar/deg and more, where the
-  quartic overshoots the samples by 2-3 %) the window is narrowed (:func:`_pmax_into`).
+  quartic overshoots the samples by 1-3 %) a fit above the samples stands only where it
+  describes its window and stays within what the samples and the noise allow; else the
+  window is narrowed (:func:`_pmax_into`). ``pmax_sample_bar`` is the highest sample itself.
   :func:`peak_bar` is the same rule for any rows, the evaluation's for reconstructions;
 * ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
   -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
@@ -17,7 +19,7 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
 * ``mfb10/50/90_deg`` and ``heat_j`` from the single-zone apparent heat release
   ``dQ = n/(n-1) p dV + 1/(n-1) V dp`` (trapezoidal, ``polytropic_n``) over ``hr_window_deg``.
 
-One numba pass computes all nine (:func:`cycle_metrics_array`, :func:`grid_metrics`); the
+One numba pass computes them all (:func:`cycle_metrics_array`, :func:`grid_metrics`); the
 readable NumPy definitions they are tested against live in the tests
 (``tests/helpers/oracles_process.py``).
 """
@@ -38,7 +40,7 @@ from ..recording.blocks import CycleMetrics
 if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
 
-__all__ = ["MetricsConfig", "FIGURES", "cycle_metrics_array", "grid_metrics", "peak_bar"]
+__all__ = ["MetricsConfig", "FIGURES", "N_FIGURES", "cycle_metrics_array", "grid_metrics", "peak_bar"]
 
 
 @dataclass(frozen=True)
@@ -52,11 +54,13 @@ class MetricsConfig:
     hr_window_deg: tuple = (-60.0, 110.0)
 
 
-#: The nine figures the kernels compute, in the order of their output columns: the figure
+#: The figures the kernels compute, in the order of their output columns: the figure
 #: fields of the recorded :class:`~crankpress.recording.blocks.CycleMetrics` (declared
 #: there, once), then the apparent heat release ``heat_j``, which the block leaves out.
 FIGURES = tuple(f.name for f in fields(CycleMetrics)
                 if f.name not in ("cycle", "cylinder", "firing_tdc_deg", "time_s", "source")) + ("heat_j",)
+#: The number of :data:`FIGURES`, the kernels' output columns.
+N_FIGURES = len(FIGURES)
 
 
 
@@ -97,7 +101,8 @@ def _solve_small(a, b):
 @numba.njit(cache=True)
 def _poly_max(x, y, degree):
     """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
-    nearest a stationary point (grid search at 0.01, then Newton on the derivative)."""
+    nearest a stationary point (grid search at 0.01, then Newton on the derivative), and the
+    residual sum of squares."""
     m = degree + 1
     # normal equations from the power sums: a[r, c] = sum x^(r+c), b[r] = sum x^r y
     sx = np.zeros(2 * m - 1)
@@ -144,7 +149,13 @@ def _poly_max(x, y, degree):
     v = 0.0
     for k in range(m - 1, -1, -1):
         v = v * u + coef[k]
-    return v, u
+    rss = 0.0
+    for i in range(x.shape[0]):
+        r = 0.0
+        for k in range(m - 1, -1, -1):
+            r = r * x[i] + coef[k]
+        rss += (y[i] - r) ** 2
+    return v, u, rss
 
 
 def trapezoid_weights(vol: np.ndarray, i0: int, i1: int) -> np.ndarray:
@@ -197,19 +208,24 @@ def _dot4_pair(x, y, w, i0, i1):
     return (s0 + s1) + (s2 + s3), (t0 + t1) + (t2 + t3)
 
 
-#: A refined Pmax may lie above the highest sample by what the 3-point parabola through it
-#: allows plus this many noise standard deviations (estimated from the third differences
-#: around the peak); a fit that claims more follows its window, not the peak.
+#: A refined Pmax may lie above what the samples allow (:func:`_sampling_bound`) by this many
+#: noise standard deviations, and a fit above the 3-point vertex must leave residuals within
+#: this many standard errors of the noise variance.
 PMAX_NOISE_ALLOWANCE = 3.0
+#: The residual RMS a fit may leave on a noiseless trace, relative to the highest sample
+#: (1e-4: 0.01 %, a twentieth of the 0.2 % the refinement is held to).
+PMAX_FIT_FLOOR_REL = 1.0e-4
 
 
 @numba.njit(cache=True)
 def _fit_peak(theta0, step, p_bar, i, h, half_width, degree):
-    """:func:`_poly_max` over samples ``i - h .. i + h`` (clipped to the row), scaled by ``half_width``."""
+    """:func:`_poly_max` over samples ``i - h .. i + h`` (clipped to the row), scaled by ``half_width``:
+    (value, u, residual variance per degree of freedom, number of samples)."""
     n = p_bar.shape[0]
     lo, hi = max(i - h, 0), min(i + h + 1, n)
     x = (theta0 + step * np.arange(lo, hi) - (theta0 + step * i)) / half_width
-    return _poly_max(x, p_bar[lo:hi], degree)
+    v, u, rss = _poly_max(x, p_bar[lo:hi], degree)
+    return v, u, rss / max(hi - lo - degree - 1, 1), hi - lo
 
 
 @numba.njit(cache=True)
@@ -229,6 +245,26 @@ def _parabola_peak(p_bar, i):
 
 
 @numba.njit(cache=True)
+def _sampling_bound(p_bar, i):
+    """The highest value a concave peak through samples ``i - 2 .. i + 2`` can reach between
+    ``i - 1`` and ``i + 1``: on each interval, the crossing of the secants of the two
+    neighbouring intervals, extended over it (a concave curve lies below them there)."""
+    n = p_bar.shape[0]
+    best = p_bar[i]
+    for a in range(i - 1, i + 1):
+        b = a + 1
+        if a < 1 or b > n - 2:
+            continue
+        s1 = p_bar[a] - p_bar[a - 1]  # per sample, extended forward from a
+        s2 = p_bar[b + 1] - p_bar[b]  # extended backward from b
+        if not s1 - s2 > 0.0:
+            continue
+        x = min(max((p_bar[b] - p_bar[a] + s1 * a - s2 * b) / (s1 - s2), a), b)
+        best = max(best, min(p_bar[a] + s1 * (x - a), p_bar[b] + s2 * (x - b)))
+    return best
+
+
+@numba.njit(cache=True)
 def _noise_sigma(p_bar, lo, hi):
     """Noise standard deviation of samples ``lo .. hi - 1`` from the median |third difference|
     (var of a third difference of white noise = 20 sigma^2); 0 with fewer than 4 samples."""
@@ -245,13 +281,16 @@ def _noise_sigma(p_bar, lo, hi):
 @numba.njit(cache=True)
 def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out):
     """``out[0:2]`` <- Pmax and its angle: the first maximum in the search window, refined
-    by :func:`_poly_max` over ``half_width`` either side.
+    by :func:`_poly_max` over ``half_width`` either side; returns the highest sample.
 
-    Where the fit's maximum lies above the highest sample by more than the 3-point parabola
-    through it and the noise allow (:data:`PMAX_NOISE_ALLOWANCE`), the peak is too sharp for
-    the window (a fast, diesel-like rise): the window is halved until the fit agrees, down
-    to five samples, and the parabola's vertex is taken when no window does. On a smooth
-    peak the first fit stands, so the rule only ever moves a refined value towards the samples."""
+    A fit at or below the 3-point parabola's vertex through the highest sample stands. A fit
+    above it stands only where it describes its window (residual variance within
+    :data:`PMAX_NOISE_ALLOWANCE` standard errors of the noise variance, or below
+    :data:`PMAX_FIT_FLOOR_REL`) and stays below what the samples allow (:func:`_sampling_bound`)
+    plus :data:`PMAX_NOISE_ALLOWANCE` noise sigmas; the noise is estimated over the whole
+    search window, where the peak is a small part. Otherwise the window is halved, down to
+    five samples, and the parabola's vertex is taken when no window stands. On a smooth
+    peak the first fit stands."""
     n = p_bar.shape[0]
     ia = max(int(np.ceil((search_lo - theta0) / step - 1e-6)), 0)
     ib = min(int(np.ceil((search_hi - theta0) / step - 1e-6)), n)
@@ -266,24 +305,32 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
             best, best_v = j, v
     i = int(best)
     h = max(1, int(np.round(half_width / step)))
-    pmax, u = _fit_peak(theta0, step, p_bar, i, h, half_width, degree)
-    theta = theta0 + step * i + u * half_width
+    width = half_width
+    pmax, u, var, m = _fit_peak(theta0, step, p_bar, i, h, width, degree)
     vertex, delta = _parabola_peak(p_bar, i)
     if not pmax > vertex:  # at or below the parabola's vertex: the fit stands whatever the noise
         out[0] = pmax
-        out[1] = theta
-        return
-    bound = vertex + PMAX_NOISE_ALLOWANCE * _noise_sigma(p_bar, max(i - h, 0), min(i + h + 1, n))
+        out[1] = theta0 + step * i + u * width
+        return best_v
+    sigma = _noise_sigma(p_bar, k, ib)
+    bound = max(vertex, _sampling_bound(p_bar, i)) + PMAX_NOISE_ALLOWANCE * sigma
+    floor = (PMAX_FIT_FLOOR_REL * best_v) ** 2
     h_min = max(2, (degree + 1) // 2)
-    while pmax > bound and h > h_min:
+    while True:
+        dof = max(m - degree - 1, 1)
+        if not pmax > vertex or (pmax <= bound and var <= sigma * sigma * (
+                1.0 + PMAX_NOISE_ALLOWANCE * np.sqrt(2.0 / dof)) + floor):
+            out[0] = pmax
+            out[1] = theta0 + step * i + u * width
+            return best_v
+        if h <= h_min:
+            break
         h = max(h // 2, h_min)
         width = step * h
-        pmax, u = _fit_peak(theta0, step, p_bar, i, h, width, degree)
-        theta = theta0 + step * i + u * width
-    if pmax > bound:
-        pmax, theta = vertex, theta0 + step * (i + delta)
-    out[0] = pmax
-    out[1] = theta
+        pmax, u, var, m = _fit_peak(theta0, step, p_bar, i, h, width, degree)
+    out[0] = vertex
+    out[1] = theta0 + step * (i + delta)
+    return best_v
 
 
 @numba.njit(cache=True)
@@ -346,11 +393,11 @@ def _heat_increments(p_bar, vol, i_hr0, i_hr1, n_poly, q):
 
 @numba.njit(cache=True)
 def _mfb_into(theta0, step, i_hr0, q, out):
-    """``out[5:9]`` <- MFB10/50/90 (deg, linear between the points around each first
-    crossing; NaN without heat released) and the total heat from the running sum ``q``."""
+    """``out[5:8]`` <- MFB10/50/90 (deg, linear between the points around each first
+    crossing; NaN without heat released) and ``out[9]`` <- the total heat from the running sum ``q``."""
     m = q.shape[0]
     total = q[m - 1]
-    out[8] = total
+    out[9] = total
     fractions = (0.1, 0.5, 0.9)
     j_start = 1  # the fractions ascend: each first crossing is at or after the previous one
     for f in range(3):
@@ -374,10 +421,11 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, s
                           degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """All per-cycle figures of one cylinder cycle on a uniform local grid.
 
-    ``out`` <- pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep, mfb10, mfb50, mfb90, heat_j.
+    ``out`` <- the columns of :data:`FIGURES`: pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep,
+    mfb10, mfb50, mfb90, pmax_sample_bar, heat_j.
     """
     n = p_bar.shape[0]
-    _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out)
+    out[8] = _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out)
     # trapezoids sum p dV as sum p_j w_j (trapezoid weights of the range, prepared once)
     net = _dot4(p_bar, w_net, 0, n)
     gross = _dot4(p_bar, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
@@ -396,8 +444,8 @@ def _cycle_metrics_pair(theta0, step, pa, pb, vol, w_net, w_gross, search_lo, se
     sums (IMEP, the running heat sum) side by side; ``qa``, ``qb`` are scratch of
     ``i_hr1 - i_hr0``. The same arithmetic per cycle: bit-identical."""
     n = pa.shape[0]
-    _pmax_into(theta0, step, pa, search_lo, search_hi, half_width, degree, out_a)
-    _pmax_into(theta0, step, pb, search_lo, search_hi, half_width, degree, out_b)
+    out_a[8] = _pmax_into(theta0, step, pa, search_lo, search_hi, half_width, degree, out_a)
+    out_b[8] = _pmax_into(theta0, step, pb, search_lo, search_hi, half_width, degree, out_b)
     net_a, net_b = _dot4_pair(pa, pb, w_net, 0, n)
     gross_a, gross_b = _dot4_pair(pa, pb, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
     _imep_into(net_a, gross_a, v_swept, out_a)
@@ -439,7 +487,7 @@ def _grid_of(th: np.ndarray) -> tuple:
 def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out``
-    (n_cycles, 9), two rows at a time (:func:`_cycle_metrics_pair`)."""
+    (n_cycles, N_FIGURES), two rows at a time (:func:`_cycle_metrics_pair`)."""
     n_rows = p_rows.shape[0]
     qa, qb = np.empty(i_hr1 - i_hr0), np.empty(i_hr1 - i_hr0)
     for r in range(0, n_rows - 1, 2):
@@ -454,12 +502,12 @@ def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, se
 
 def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, config: MetricsConfig | None = None,
                         runs: Sequence[tuple[int, np.ndarray]] | None = None) -> np.ndarray:
-    """The nine figures of many cylinder cycles as an array (n_cycles, 9), columns in the
+    """The figures of many cylinder cycles as an array (n_cycles, N_FIGURES), columns in the
     order of :data:`FIGURES`; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
     outside the runs, or all without them, one call each)."""
     cfg = config if config is not None else MetricsConfig()
-    out = np.empty((len(ccs), 9))
+    out = np.empty((len(ccs), N_FIGURES))
     # (start, stop, rows or None); the gaps between runs as single cycles
     spans: list[tuple[int, int, np.ndarray | None]] = []
     i = 0
@@ -481,7 +529,7 @@ def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, 
 
 def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometry: EngineGeometry,
                  config: MetricsConfig | None = None) -> np.ndarray:
-    """The nine figures of :data:`FIGURES` for every row of ``p_rows`` (n_rows, n), (n_rows, 9).
+    """The figures of :data:`FIGURES` for every row of ``p_rows`` (n_rows, n), (n_rows, N_FIGURES).
 
     Every row is one cylinder cycle on the same uniform local grid ``theta0_deg + step_deg k``,
     which must span -360 .. 360 deg (the net IMEP is the trapezoidal sum over the whole
@@ -495,7 +543,7 @@ def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometr
     if theta0_deg > -360.0 + 1e-9 or theta0_deg + step_deg * (n - 1) < 360.0 - 1e-9:
         raise ValueError(f"the grid {theta0_deg:g} .. {theta0_deg + step_deg * (n - 1):g} deg must span "
                          "-360 .. 360 deg")
-    out = np.empty((p.shape[0], 9))
+    out = np.empty((p.shape[0], N_FIGURES))
     if p.shape[0]:
         _cycle_metrics_rows(float(theta0_deg), float(step_deg), p,
                             *_prepared(geometry, cfg, float(theta0_deg), float(step_deg), n), out)

@@ -368,12 +368,12 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
         out.append(B.CylinderPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_cyl_bar, t0))
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
     ccs = cyc_out.cylinder_cycles
-    # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
+    # columns (metrics.FIGURES): pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90, pmax sample (, heat)
     for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
-                                  time_s=cc.t_firing_tdc_s))
+                                  time_s=cc.t_firing_tdc_s, pmax_sample_bar=m[8]))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",

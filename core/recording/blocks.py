@@ -274,6 +274,7 @@ class CycleMetrics(_CombustionFigures):
     mfb90_deg: float
     time_s: float
     source: str = "measured"  # "measured" or a model name
+    pmax_sample_bar: float = float("nan")  # the highest sample pmax_bar was refined from (NaN: not recorded)
 
 
 #: All block types, for registries and round-trip tests.

@@ -144,6 +144,7 @@ MESSAGES = {
         (11, "mfb90_deg", "double"),
         (12, "time_s", "double"),
         (13, "source", "string"),
+        (14, "pmax_sample_bar", "double"),
     ],
     # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
     "ToothBlock": [

@@ -44,25 +44,46 @@ CycleFigures.__module__ = __name__
 
 
 def _quartic_peak(th, p, i, h, half_width_deg, degree):
-    """The maximum of a least-squares polynomial through samples ``i - h .. i + h``: (value, angle)."""
+    """The maximum of a least-squares polynomial through samples ``i - h .. i + h``: (value, angle,
+    residual variance per degree of freedom, number of samples)."""
     lo, hi = max(i - h, 0), min(i + h + 1, th.shape[0])
-    coef = np.polyfit((th[lo:hi] - th[i]) / half_width_deg, p[lo:hi], degree)
+    x = (th[lo:hi] - th[i]) / half_width_deg
+    coef = np.polyfit(x, p[lo:hi], degree)
+    var = float(np.sum((p[lo:hi] - np.polyval(coef, x)) ** 2)) / max(hi - lo - degree - 1, 1)
     # vertex: the stationary point of the fitted polynomial nearest the top sample
     roots = np.roots(np.polyder(coef))
     roots = roots[np.isreal(roots)].real
     roots = roots[np.abs(roots) <= 1.0]
     if roots.size == 0:
-        return float(p[i]), float(th[i])
+        return float(p[i]), float(th[i]), var, hi - lo
     u = roots[np.argmax(np.polyval(coef, roots))]
-    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg)
+    return float(np.polyval(coef, u)), float(th[i] + u * half_width_deg), var, hi - lo
+
+
+def sampling_bound(p: np.ndarray, i: int) -> float:
+    """The highest value a concave peak through samples ``i - 2 .. i + 2`` reaches between ``i - 1``
+    and ``i + 1``: the crossing of the secants either side of each interval, extended over it."""
+    best = float(p[i])
+    for a in (i - 1, i):
+        b = a + 1
+        if a < 1 or b > len(p) - 2:
+            continue
+        s1, s2 = p[a] - p[a - 1], p[b + 1] - p[b]
+        if s1 > s2:
+            x = np.clip((p[b] - p[a] + s1 * a - s2 * b) / (s1 - s2), a, b)
+            best = max(best, min(p[a] + s1 * (x - a), p[b] + s2 * (x - b)))
+    return best
 
 
 def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
-                 half_width_deg: float = 8.0, degree: int = 4, noise_allowance: float = 3.0) -> tuple[float, float]:
+                 half_width_deg: float = 8.0, degree: int = 4, noise_allowance: float = 3.0,
+                 floor_rel: float = 1e-4) -> tuple[float, float]:
     """Pmax (bar) and its angle (deg): the top sample refined by a least-squares quartic over
-    ``half_width_deg`` either side; a fit above the top sample by more than the 3-point
-    parabola and ``noise_allowance`` noise sigmas (median |third difference| / 0.6745 /
-    sqrt 20) is retried on half the window, down to five samples, then the parabola's vertex.
+    ``half_width_deg`` either side. A fit at or below the 3-point parabola's vertex stands; one
+    above it stands if it stays below :func:`sampling_bound` plus ``noise_allowance`` noise sigmas
+    (median |third difference| over the search window / 0.6745 / sqrt 20) and leaves a residual
+    variance below ``sigma^2 (1 + noise_allowance sqrt(2 / dof)) + (floor_rel top)^2``; else it is
+    retried on half the window, down to five samples, then the parabola's vertex is taken.
 
     Parameters
     ----------
@@ -75,22 +96,23 @@ def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float
     i = ia + int(np.argmax(p[ia:ib]))
     step = th[1] - th[0]
     h = max(1, int(round(half_width_deg / step)))
-    pmax, theta = _quartic_peak(th, p, i, h, half_width_deg, degree)
+    pmax, theta, var, m = _quartic_peak(th, p, i, h, half_width_deg, degree)
     vertex, delta = p[i], 0.0
     if 0 < i < len(p) - 1 and p[i - 1] - 2 * p[i] + p[i + 1] < 0:
         ym, yp = p[i - 1], p[i + 1]
         delta = float(np.clip(0.5 * (ym - yp) / (ym - 2 * p[i] + yp), -0.5, 0.5))
         vertex = p[i] - 0.25 * (ym - yp) * delta
-    window = p[max(i - h, 0):min(i + h + 1, len(p))]
-    sigma = np.median(np.abs(np.diff(window, 3))) / 0.6745 / np.sqrt(20.0) if len(window) >= 4 else 0.0
-    bound = vertex + noise_allowance * sigma
+    sigma = np.median(np.abs(np.diff(p[ia:ib], 3))) / 0.6745 / np.sqrt(20.0) if ib - ia >= 4 else 0.0
+    bound = max(vertex, sampling_bound(p, i)) + noise_allowance * sigma
     h_min = max(2, (degree + 1) // 2)
-    while pmax > bound and h > h_min:
+    while True:
+        limit = sigma ** 2 * (1 + noise_allowance * np.sqrt(2.0 / max(m - degree - 1, 1))) + (floor_rel * p[i]) ** 2
+        if pmax <= vertex or (pmax <= bound and var <= limit):
+            return pmax, theta
+        if h <= h_min:
+            return float(vertex), float(th[i] + delta * step)
         h = max(h // 2, h_min)
-        pmax, theta = _quartic_peak(th, p, i, h, step * h, degree)
-    if pmax > bound:
-        return float(vertex), float(th[i] + delta * step)
-    return pmax, theta
+        pmax, theta, var, m = _quartic_peak(th, p, i, h, step * h, degree)
 
 
 def imep_bar(theta_local_deg: ArrayLike, p_bar: ArrayLike, geometry: EngineGeometry, lo_deg: float = -360.0,
@@ -192,7 +214,7 @@ def cycle_metrics(cc: Any, geometry: EngineGeometry,
     p = cc.p_bar
     if p.dtype != np.float64 or not p.flags.c_contiguous:
         p = np.ascontiguousarray(p, dtype=np.float64)
-    out = np.empty(9)
+    out = np.empty(len(FIGURES))
     _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
     return CycleFigures(cc.cycle, cc.cylinder, *out.tolist())
 
@@ -238,8 +260,9 @@ def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig 
     i0, i1 = np.searchsorted(th, [cfg.hr_window_deg[0] - 1e-9, cfg.hr_window_deg[1] + 1e-9])
     q = apparent_heat_release_j(th[i0:i1], p[i0:i1], geometry, cfg.polytropic_n)
     mfb = mfb_angles_deg(th[i0:i1], q)
+    ia, ib = np.searchsorted(th, cfg.pmax_search_deg)
     return CycleFigures(cc.cycle, cc.cylinder, pmax, theta_pmax, net, gross, gross - net,
-                        float(mfb[0]), float(mfb[1]), float(mfb[2]), float(q[-1]))
+                        float(mfb[0]), float(mfb[1]), float(mfb[2]), float(np.max(p[ia:ib])), float(q[-1]))
 
 
 def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:

@@ -10,7 +10,7 @@ from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.recording.blocks import CounterBlock
 
 FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
-          "mfb10_deg", "mfb50_deg", "mfb90_deg", "heat_j")
+          "mfb10_deg", "mfb50_deg", "mfb90_deg", "pmax_sample_bar", "heat_j")
 
 
 def test_metrics_kernel_matches_numpy_reference():
@@ -48,7 +48,7 @@ def test_batched_metrics_equal_single_cycle_metrics_with_holes():
                 np.testing.assert_array_equal(rows[i], ccs[start + i].p_bar)
             covered += rows.shape[0]
         assert covered == len(ccs)
-        single = np.array([[getattr(cycle_metrics(cc, geo), f) for f in FIELDS] for cc in ccs]).reshape(-1, 9)
+        single = np.array([[getattr(cycle_metrics(cc, geo), f) for f in FIELDS] for cc in ccs]).reshape(-1, len(FIELDS))
         np.testing.assert_array_equal(cycle_metrics_array(ccs, geo, runs=out.fine_runs), single)
         np.testing.assert_array_equal(cycle_metrics_array(ccs, geo), single)
         per_cylinder = [ccs[start].cylinder for start, _rows in out.fine_runs]
@@ -90,7 +90,7 @@ def test_mfb_search_equals_the_division_rule_at_exact_and_nearly_exact_crossings
         q[1:-1] = np.sort(q[1:-1])
         if trial % 7 == 0:
             q[rng.integers(1, 59)] = np.nan  # a NaN never counts as a crossing
-        out = np.empty(9)
+        out = np.empty(10)
         _mfb_into(-60.0, 0.1, 3000, q, out)
         np.testing.assert_array_equal(out[5:8], _mfb_by_division(-60.0, 0.1, 3000, q))
-        assert out[8] == total
+        assert out[9] == total

@@ -122,3 +122,70 @@ def test_rows_of_any_leading_shape_and_a_nan_sample():
     rows[0, 0, first] = np.nan  # a NaN where the search starts never becomes the maximum
     pmax2, _ = peak_bar(ths[0], 1.0, rows)
     assert pmax2[0, 0] == pytest.approx(pmax[0, 1], rel=1e-12)
+
+
+def diesel_like_bar(theta_deg: np.ndarray, width_deg: float = 0.8) -> np.ndarray:
+    """An analytic diesel-like trace (bar): polytropic compression to ~45 bar at TDC and a
+    combustion rise of ~25 bar centred 1.5 deg after it (a logistic of ``width_deg``), the
+    burnt gas expanding after; about 45 to 67 bar over 0-3 deg, as the real export that
+    showed the overshoot."""
+    vc = GEOM.cylinder_volume_m3(np.array([0.0]))[0]
+    ratio = vc / GEOM.cylinder_volume_m3(theta_deg)
+    rise = 1.0 / (1.0 + np.exp(-np.clip((theta_deg - 1.5) / width_deg, -50.0, 50.0)))
+    return 45.0 * ratio ** 1.33 + 27.5 * rise * ratio ** 1.2
+
+
+def _diesel_truth(width_deg: float = 0.8) -> tuple[float, float]:
+    th = np.arange(-10.0, 20.0, 1e-4)
+    p = diesel_like_bar(th, width_deg)
+    k = int(np.argmax(p))
+    return float(p[k]), float(np.max(np.diff(p)) / 1e-4)
+
+
+@pytest.mark.parametrize("step_deg", [0.1, 0.5, 1.0])
+def test_diesel_like_trace_every_sampling_phase_within_0p2_percent(step_deg):
+    """The acceptance case: the refined Pmax within 0.2 % of the true peak at every phase of the
+    sampling grid, noiseless and with 0.05 bar of noise (0.07 % of the peak); never above the
+    highest sample by more than the samples and 3 noise sigmas allow."""
+    p_true, rise = _diesel_truth()
+    assert 7.0 < rise < 9.0  # bar/deg: the diesel-like case
+    rng = np.random.default_rng(11)
+    for phase in np.linspace(0.0, 0.95, 20):
+        th = np.arange(-360.0, 360.0 + step_deg / 2, step_deg) + phase * step_deg
+        clean = diesel_like_bar(th)
+        for sigma_bar in (0.0, 0.05):
+            rows = clean[None, :] + rng.normal(0.0, sigma_bar, (5 if sigma_bar else 1, th.size))
+            pmax, _ = peak_bar(th[0], step_deg, rows)
+            assert np.max(np.abs(pmax / p_true - 1.0)) < 0.002, (phase, sigma_bar)
+            top = np.max(rows[:, (th > -90) & (th < 120)], axis=1)
+            assert np.all(pmax - top < 0.01 * p_true * step_deg + 3.0 * sigma_bar), (phase, sigma_bar)
+            for r in range(rows.shape[0]):
+                assert pmax[r] == pytest.approx(pmax_refined(th, rows[r])[0], rel=1e-9)
+
+
+def test_diesel_like_trace_the_old_full_window_rule_overshoots_and_heavy_noise_stays_bounded():
+    """The quartic over +-8 deg alone (the former rule) is 1 % and more above the peak; with
+    0.2 bar of noise (0.28 % of the peak per sample) the mean error stays within 0.2 % (measured
+    +0.16 % at 0.1 deg, where misfit below the noise cannot be told from it), scatters less than one sample's noise and never lies further than 0.2 % plus 3 sigma."""
+    p_true, _ = _diesel_truth()
+    rng = np.random.default_rng(5)
+    for step in (0.1, 0.5, 1.0):
+        th = np.arange(-360.0, 360.0 + step / 2, step) + 0.37 * step
+        clean = diesel_like_bar(th)
+        assert pmax_refined(th, clean, noise_allowance=np.inf)[0] / p_true - 1.0 > 0.007, step
+        rows = clean[None, :] + rng.normal(0.0, 0.2, (40, th.size))
+        err = peak_bar(th[0], step, rows)[0] / p_true - 1.0
+        assert abs(np.mean(err)) < 0.002 and np.mean(np.abs(err)) < 0.2 / p_true, step
+        assert np.max(np.abs(err)) < 0.002 + 3 * 0.2 / p_true, step
+
+
+def test_a_sharper_peak_at_0p1_and_0p5_deg():
+    """A rise twice as steep (~14 bar/deg; a case not looked at while choosing the rule's
+    constants) on the fine grids."""
+    p_true, rise = _diesel_truth(0.4)
+    assert rise > 13.0
+    for step in (0.1, 0.5):
+        for phase in (0.0, 0.3, 0.6, 0.9):
+            th = np.arange(-360.0, 360.0 + step / 2, step) + phase * step
+            pmax, _ = peak_bar(th[0], step, diesel_like_bar(th, 0.4)[None, :])
+            assert abs(pmax[0] / p_true - 1.0) < 0.002, (step, phase)

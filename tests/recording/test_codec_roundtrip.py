@@ -32,7 +32,7 @@ def sample_blocks(rng):
         B.Kinematics(2, 1081, 1.0, 360.0, *(rng.random(n) for _ in range(5)), 0.4),
         B.CylinderPressure(4, -360.0, 1.0, rng.random((720, 3)), 0.5),
         B.MergedPressure(4, -120.0, 1.0, rng.random(720), 0.5),
-        B.CycleMetrics(4, 3, 3360.0, 20.1, 13.2, 2.3, 2.9, -0.6, 2.0, 9.5, 25.0, 0.55),
+        B.CycleMetrics(4, 3, 3360.0, 20.1, 13.2, 2.3, 2.9, -0.6, 2.0, 9.5, 25.0, 0.55, pmax_sample_bar=20.05),
         B.ToothBlock("crank", 10e6, 24, 116, rng.integers(0, 2**24, n, dtype=np.uint32),
                      (rng.random(n) < 0.02).astype(np.uint8), 60, 2, 0.6),
         B.CanFrameBlock("vcan0", np.sort(rng.random(3)), np.array([0x3A0, 0x3A1, 0x18FF0001], dtype=np.uint32),

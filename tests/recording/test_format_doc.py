@@ -41,8 +41,9 @@ def test_doc_lists_the_defaults_of_fields_an_older_file_may_lack():
             elif f.default_factory is not dataclasses.MISSING:
                 expect[(name, f.name)] = f.default_factory()
     rows = re.findall(r"^\| `(\w+)` \| `(\w+)` \| `([^`]+)` \|$", DOC.read_text(), re.M)
-    assert {(m, f): ast.literal_eval(v) for m, f, v in rows} == expect
-    assert len(expect) == 7
+    value = lambda v: float(v) if v == "nan" else ast.literal_eval(v)  # noqa: E731 - NaN is no literal
+    assert {(m, f): repr(value(v)) for m, f, v in rows} == {k: repr(v) for k, v in expect.items()}
+    assert len(expect) == 8
 
 
 def test_doc_indexed_read_figure_names_the_bench():

@@ -39,7 +39,7 @@ def _same(a, b) -> None:
             for u, v in zip(x, y):
                 _same(u, v)
         else:
-            assert x == y, f.name
+            assert x == y or (x != x and y != y), f.name  # (NaN: a double an older file lacks)
 
 
 def _table(edit: dict) -> dict:
@@ -98,7 +98,7 @@ def _both_ways(rec, topic) -> list:
 
 def test_older_file_reads_missing_fields_as_the_block_defaults(tmp_path):
     older = _table({"Setpoint": _without("mode"), "AnalogChannel": _without("sensor"),
-                    "Marker": _without("detail", "extra"), "CycleMetrics": _without("source")})
+                    "Marker": _without("detail", "extra"), "CycleMetrics": _without("source", "pmax_sample_bar")})
     codes = np.array([[-8192], [17], [8191]], dtype=np.int16)
     written = [
         ("/testbed/setpoint", B.Setpoint(1.5, 1200.0, 35.0, mode="coast_down")),
@@ -121,7 +121,7 @@ def test_older_file_reads_missing_fields_as_the_block_defaults(tmp_path):
     assert (marker.time_s, marker.kind, marker.topic, marker.detail, marker.extra) == (2.25, "gap", "/raw/adc", "", {})
     (metrics,) = _both_ways(rec, "/derived/cycles")
     assert (metrics.cycle, metrics.cylinder, metrics.pmax_bar, metrics.mfb90_deg) == (4, 3, 20.1, 25.0)
-    assert metrics.source == "measured"
+    assert metrics.source == "measured" and np.isnan(metrics.pmax_sample_bar)
 
     # decoded with this release's table instead, the missing string would read as protobuf's ""
     with open(path, "rb") as f:
@@ -291,7 +291,7 @@ def test_list_order_does_not_change_the_format():
     shuffled = {name: list(reversed(fields)) for name, fields in schema.MESSAGES.items()}
     assert schema.file_descriptor_set_bytes(shuffled) == schema.file_descriptor_set_bytes()
     numbers = {name: [n for n, _, _ in fields] for name, fields in schema.MESSAGES.items()}
-    assert numbers["CycleMetrics"] == list(range(1, 14)) and numbers["TruthCycle"] == list(range(1, 13))
+    assert numbers["CycleMetrics"] == list(range(1, 15)) and numbers["TruthCycle"] == list(range(1, 13))
 
 
 # -- topic reads through the chunk index ------------------------------------------------------
