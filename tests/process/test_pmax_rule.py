@@ -164,9 +164,10 @@ def test_diesel_like_trace_every_sampling_phase_within_0p2_percent(step_deg):
 
 
 def test_diesel_like_trace_the_old_full_window_rule_overshoots_and_heavy_noise_stays_bounded():
-    """The quartic over +-8 deg alone (the former rule) is 1 % and more above the peak; with
-    0.2 bar of noise (0.28 % of the peak per sample) the mean error stays within 0.2 % (measured
-    +0.16 % at 0.1 deg, where misfit below the noise cannot be told from it), scatters less than one sample's noise and never lies further than 0.2 % plus 3 sigma."""
+    """The quartic over +-8 deg alone is 0.7 % and more above the peak; with 0.2 bar of noise
+    (0.28 % of the peak per sample) the mean error stays within 0.2 % (measured +0.16 % at
+    0.1 deg, where a misfit below the noise cannot be told from it), the mean |error| below one
+    sample's noise, and no value further than 0.2 % plus 3 sigma."""
     p_true, _ = _diesel_truth()
     rng = np.random.default_rng(5)
     for step in (0.1, 0.5, 1.0):
