@@ -70,7 +70,8 @@ DEFAULT_ORIGIN = "built-in defaults (no engine description)"
 #: Largest per-cylinder TDC correction, deg (larger angles belong in ``firing_tdc_deg``).
 MAX_CYLINDER_TDC_OFFSET_DEG = 30.0
 #: Values of ``[pegging] method``.
-PEGGING_METHODS = ("auto", "manifold", "polytropic", "fixed")
+#: ``"absolute"`` (an absolute sensor) and ``"none"`` (a trace pegged already) keep the pressure as recorded.
+PEGGING_METHODS = ("auto", "manifold", "polytropic", "fixed", "absolute", "none")
 
 _MM_PER_M = 1000.0
 _TABLES = ("engine", "encoder", "pegging", "sensors", "operating_point")

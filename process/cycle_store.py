@@ -38,9 +38,10 @@ class CyclesConfig:
     cylinders : tuple of int or None
         Engine cylinders (1-based) of the pressure columns, in column order: the indicated
         ones (e.g. ``(1, 3)``); None = every cylinder of ``firing_tdc_deg``.
-    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+    pegging_method : {"auto", "manifold", "polytropic", "fixed", "absolute", "none"}
         How the piezo offsets are found (:mod:`.pegging`): two-BDC pegging on the manifold
         pressure, a polytropic fit on compression, or a fixed pressure at intake BDC;
+        "absolute" (an absolute sensor) and "none" (a trace pegged already): no offset;
         "auto" = "manifold" when the traces carry a manifold column, else "polytropic".
     polytropic_n : float or None
         Polytropic exponent of the compression fit; None = fitted per cycle.

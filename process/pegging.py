@@ -6,6 +6,8 @@ One *knot* (offset, bar) per indicated cylinder ``c`` and cycle ``k``, by the me
 * ``"manifold"`` (two-BDC): at intake BDC (local -180 deg) the cylinder holds the
   manifold pressure; knot = ``mean(p_man) - mean(p_c)`` over ``+-peg_half_width_deg``;
 * ``"fixed"``: the same with the manifold replaced by ``intake_bdc_bar``;
+* ``"absolute"``, ``"none"``: no offset (knot 0): an absolute sensor, or a trace pegged
+  before it was recorded, is kept as it is;
 * ``"polytropic"``: the offset ``dp`` of the least-squares fit ``p_c + dp = C V^-n`` over
   the compression window ``polytropic_window_deg`` (``n`` fixed or fitted), knot at the
   window's middle.
@@ -289,6 +291,8 @@ def _knots_into(state: CyclesState, knots: dict, c: int, ks: Sequence[int]) -> N
     if state.pegging == "manifold":
         _knot_means(buf.store[state.n_cylinders], buf.store[c], b, cfg.peg_half_width_deg, buf.step_deg,
                     buf.first, buf.first + buf.length, buf.store_first, vals)
+    elif state.pegging in ("absolute", "none"):
+        vals = np.zeros(len(ks))
     elif state.pegging == "fixed":
         _knot_fixed(buf.store[c], b, cfg.peg_half_width_deg, buf.step_deg, buf.first, buf.first + buf.length,
                     buf.store_first, float(cfg.intake_bdc_bar), vals)

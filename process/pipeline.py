@@ -101,9 +101,10 @@ class PipelineConfig:
         Tooth path: leave the last tooth before the gap out of the angle map (kinematics
         and pressure). On sampled pickups it is often attenuated or moves from revolution
         to revolution, and as a node it costs ~60x the speed error (docs/importing.md).
-    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+    pegging_method : {"auto", "manifold", "polytropic", "fixed", "absolute", "none"}
         How the piezo channels are pegged (:class:`~crankpress.process.cycles.CyclesConfig`):
-        "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit.
+        "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit;
+        "absolute", "none": the pressure as recorded (an absolute sensor, a trace pegged already).
     polytropic_n : float or None
         Exponent of the polytropic fit (None = fitted per cycle).
     intake_bdc_bar : float

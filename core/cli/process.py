@@ -110,8 +110,9 @@ def add_process(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--pegging", choices=PEGGING_METHODS, default="auto",
                    help="how the piezo pressure is pegged: two-BDC on the manifold pressure p_man, a polytropic "
-                        "fit on compression, or a fixed pressure at intake BDC; auto (default) = manifold when "
-                        "p_man is recorded, else polytropic")
+                        "fit on compression, or a fixed pressure at intake BDC; absolute (an absolute sensor) or "
+                        "none (a trace pegged already) keep the pressure as recorded; auto (default) = manifold "
+                        "when p_man is recorded, else polytropic")
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")

@@ -402,3 +402,26 @@ def test_cycle_window_holds_every_owner_window(tdc, start):
     for t in tdc:  # each cylinder's [-w/2, w/2) around its firing TDC inside [start, start + 720)
         lo = start + np.mod(t - half - start, 720.0)
         assert lo + 2.0 * half <= start + 720.0 + 1e-9
+
+
+def test_absolute_and_none_pegging_keep_the_trace_as_recorded():
+    """No drift (three cylinders, 1800 rpm): "absolute" and "none" add nothing to the recorded
+    trace, so the trace minus the truth is the simulated sensor's own constant offset in every
+    cycle (no per-cycle estimate moves it), the two bit-identical; polytropic pegging moves it."""
+    blocks, meta = sim_blocks("3", ("p_cyl1", "p_cyl2", "p_cyl3"), seed=8, drift=0.0, cycles=8, speed_rpm=1800.0)
+    th0, p_true = truth_pressure(blocks)
+    outs = {m: derived(blocks, meta, pegging_method=m)[0] for m in ("absolute", "none", "polytropic")}
+    cps = {m: [b for b in out if isinstance(b, B.CylinderPressure)] for m, out in outs.items()}
+    assert len(cps["absolute"]) >= 5
+    shifts = {}
+    for m, blocks_m in cps.items():
+        means = []
+        for b in blocks_m:
+            th = b.theta0_deg + np.arange(b.pressure_bar.shape[0])
+            idx = np.round(th - th0).astype(int)
+            means.append(np.mean(b.pressure_bar - p_true[idx], axis=0))
+        shifts[m] = np.array(means)
+    assert np.ptp(shifts["absolute"], axis=0).max() < 0.005  # bar: constant over cycles (noise, gain error)
+    assert np.abs(shifts["absolute"]).min() > 0.1  # the sensor's offset, kept
+    assert all(np.array_equal(a.pressure_bar, b.pressure_bar) for a, b in zip(cps["absolute"], cps["none"]))
+    assert np.abs(shifts["polytropic"]).max() < 0.05  # pegging removes it
