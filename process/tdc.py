@@ -47,8 +47,10 @@ if TYPE_CHECKING:
     from ..engine_description import EngineDescription
     from ..recording.blocks import CylinderPressure
     from .calibration import EncoderCalibration
+    from .tooth_calibration import ToothCalibration
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
+           "analyse_fired_cycle", "fired_tdc_from_pressure", "find_fired_tdc_offset", "FiredTdcResult",
            "find_tdc_offset", "rejection_groups", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
 
 #: Half width of the analysed window around each TDC, deg.
@@ -268,6 +270,109 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.nd
             "loss_angle": loss, "fit_tdc": d}
 
 
+# ---- fired cycles: the polytropic compression before combustion ------------------------------
+#: Compression fit window: from this many deg before TDC ...
+FIRED_WINDOW_START_DEG = 100.0
+#: ... to this many deg before the start of combustion (the angle where the apparent heat
+#: release reaches ``SOC_FRACTION`` of its rise), and never after TDC + this:
+SOC_MARGIN_DEG = 3.0
+FIRED_WINDOW_MAX_END_DEG = 30.0
+SOC_FRACTION = 0.005
+#: A fit window shorter than this (combustion starts too early) rejects the cycle, deg.
+FIRED_MIN_WINDOW_DEG = 40.0
+#: Bounds of the polytropic exponent of the fit.
+POLYTROPIC_N_BOUNDS = (1.05, 1.6)
+
+
+def _polytropic_fit(v_m3: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
+    """(residual sum of squares, n) of ``p = C V^-n + dp`` by least squares, ``C``, ``dp``
+    linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset)."""
+    lv = np.log(v_m3 / v_m3.max())
+    ones = np.ones_like(lv)
+
+    def rss(n: float) -> float:
+        a = np.stack([np.exp(-n * lv), ones], axis=1)
+        coef, res, *_ = np.linalg.lstsq(a, p_bar, rcond=None)
+        r = p_bar - a @ coef
+        return float(r @ r)
+
+    opt = minimize_scalar(rss, bounds=POLYTROPIC_N_BOUNDS, method="bounded", options={"xatol": 1e-4})
+    return float(opt.fun), float(opt.x)
+
+
+def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
+    """Start of combustion for a trial TDC ``d``: the angle after ``d - 60`` where the apparent
+    heat release (``n``) last lies ``SOC_FRACTION`` of its whole rise above its minimum before its maximum; NaN
+    without a rise (a motored cycle)."""
+    sel = (x_deg >= d_deg - 60.0) & (x_deg <= d_deg + 90.0)
+    x, p = x_deg[sel], p_bar[sel]
+    v = geom.cylinder_volume_m3(x - d_deg)
+    pm, vm = 0.5 * (p[1:] + p[:-1]), 0.5 * (v[1:] + v[:-1])
+    dq = n / (n - 1.0) * pm * np.diff(v) + vm * np.diff(p) / (n - 1.0)
+    q = np.concatenate([[0.0], np.cumsum(dq)])
+    i_min = int(np.argmin(q[:int(np.argmax(q)) + 1]))
+    rise = q.max() - q[i_min]
+    comp = -np.sum((pm * np.diff(v))[x[1:] <= d_deg])  # compression work over the same span, J
+    if not rise > FIRED_HEAT_FRACTION * comp:
+        return math.nan
+    i_max = int(np.argmax(q))
+    below = np.flatnonzero(q[i_min:i_max + 1] < q[i_min] + SOC_FRACTION * rise)
+    return float(x[i_min + below[-1]])  # the last angle below the threshold before the peak of the release
+
+
+def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray,
+                        guess_deg: float, search_deg: tuple = (-25.0, 15.0)) -> dict[str, float] | str:
+    """TDC position of one fired trace from its compression before combustion, or why not.
+
+    The trace is fitted with ``p = C V(x - d)^-n + dp`` over a window fixed in the data,
+    ``d - 100`` deg to ``SOC_MARGIN_DEG`` before the start of combustion; ``d`` is searched
+    over ``guess + search_deg`` (then twice around the best, the window re-placed each time).
+
+    Parameters
+    ----------
+    geom : EngineGeometry
+    x_deg : ndarray
+        Uniform angles of the trace (any origin), covering the window, deg.
+    p_bar : ndarray
+        Pressure at ``x_deg`` (pegged or not: ``dp`` absorbs a constant), bar.
+    guess_deg : float
+        Rough TDC position, e.g. the angle of peak pressure minus 10 deg.
+
+    Returns
+    -------
+    dict or str
+        ``{"tdc": d, "n": n, "soc": start of combustion, "window_end": ...}`` (deg, in the
+        frame of ``x_deg``), or a reason string.
+    """
+    if not np.all(np.isfinite(p_bar)):
+        return "incomplete trace (an excluded revolution or the end of the record)"
+    d = guess_deg
+    lo, hi = search_deg
+    for step in (0.5, 0.1, 0.02):
+        soc = _soc_deg(geom, x_deg, p_bar, d, 1.32)
+        if not math.isfinite(soc):
+            return "no combustion (no heat release: a motored cycle)"
+        end = min(soc - SOC_MARGIN_DEG, d + FIRED_WINDOW_MAX_END_DEG)
+        start = d - FIRED_WINDOW_START_DEG
+        if end - start < FIRED_MIN_WINDOW_DEG:
+            return f"combustion too early for a compression fit (start {soc - d:+.1f} deg from TDC)"
+        win = (x_deg >= start) & (x_deg <= end)
+        x, p = x_deg[win], p_bar[win]
+        grid = d + np.arange(lo, hi + 1e-9, step)
+        rss = [_polytropic_fit(geom.cylinder_volume_m3(x - g), p)[0] for g in grid]
+        j = int(np.argmin(rss))
+        if j in (0, grid.size - 1):
+            if step == 0.5:
+                return f"compression fit failed (no minimum within {lo:+g}..{hi:+g} deg of {d:+.1f} deg)"
+            j = min(max(j, 1), grid.size - 2)
+        r0, r1, r2 = rss[j - 1], rss[j], rss[j + 1]  # vertex of the parabola through the best three
+        den = r0 - 2 * r1 + r2
+        d = float(grid[j] + (0.5 * step * (r0 - r2) / den if den > 0 else 0.0))
+        lo, hi = -10 * step, 10 * step
+    _, n = _polytropic_fit(geom.cylinder_volume_m3(x - d), p)
+    return {"tdc": d, "n": n, "soc": soc - d, "window_end": end - d}
+
+
 # ---- a whole processed recording ------------------------------------------------------------
 def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                       processing_offset_deg: float = 0.0, expected_offset_deg: float | None = None,
@@ -425,4 +530,166 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | None 
     if few:
         res.warnings.append(f"fewer than {min_cycles} usable cycles on cylinder(s) "
                             f"{', '.join(map(str, few))}: the spread is poorly known; record more cycles")
+    return res
+
+
+# ---- fired recordings: `crankpress process` without a stated offset, `crankpress tdc --fired` ----
+#: Largest per-cycle spread (std) of a fired estimate that is used, deg: more and the
+#: compression before combustion does not fix TDC (too noisy a trace, too early a combustion).
+FIRED_MAX_STD_DEG = 2.0
+#: Fewest cylinder-cycles a fired estimate needs.
+FIRED_MIN_CYCLES = 3
+
+
+@dataclass
+class FiredTdcResult:
+    """The offset from fired cycles (``crankpress tdc --fired``, ``crankpress process``)."""
+
+    offsets: MethodStats  # per cylinder-cycle offset, deg
+    rejected: list = field(default_factory=list)  # (cycle, cylinder, reason)
+    warnings: list = field(default_factory=list)
+    mode: str | None = None
+    speed_rpm: float | None = None
+    soc_deg: float = math.nan  # median start of combustion found, deg after TDC
+    method: str = ("polytropic compression fit before combustion (p = C V^-n + dp, "
+                   f"TDC - {FIRED_WINDOW_START_DEG:g} deg to {SOC_MARGIN_DEG:g} deg before the start of combustion)")
+
+    @property
+    def offset_deg(self) -> float:
+        """Median over cylinder-cycles (robust to the odd failed fit), wrapped into (-180, 180]."""
+        v = self.offsets.values_deg
+        return _wrap_180(float(np.median(v))) if v.size else math.nan
+
+    @property
+    def std_deg(self) -> float:
+        return self.offsets.std_deg
+
+    @property
+    def n(self) -> int:
+        return self.offsets.n
+
+    def usable(self) -> str | None:
+        """None when the estimate may be used, else why not."""
+        if self.n < FIRED_MIN_CYCLES:
+            return (f"{self.n} usable fired cylinder-cycles (fewer than {FIRED_MIN_CYCLES}; "
+                    f"{len(self.rejected)} rejected)")
+        if not self.std_deg <= FIRED_MAX_STD_DEG:
+            return f"the cycles disagree (std {self.std_deg:.2f} deg over {self.n} cylinder-cycles, more than " \
+                   f"{FIRED_MAX_STD_DEG:g})"
+        return None
+
+
+def _wrap_180(x_deg: float) -> float:
+    """An angle in (-180, 180] deg: the encoder and tooth paths decide the firing revolution from
+    the pressure, so an index offset is known modulo 360 deg."""
+    return float(-((-x_deg + 180.0) % 360.0 - 180.0))
+
+
+def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
+                            cylinders: Sequence[int] | None = None) -> FiredTdcResult:
+    """Offset of every usable fired cylinder-cycle of a continuous record in the index frame.
+
+    Each cylinder's TDC is first placed roughly, 10 deg before the angle of the peak of its
+    median cycle (the record folded every 720 deg from its nominal firing TDC), then every
+    cycle is fitted by :func:`analyse_fired_cycle` around that.
+
+    Parameters
+    ----------
+    geom : EngineGeometry
+    first_index, step_deg, p_bar, cylinders
+        As :func:`tdc_from_pressure` (processed with offset 0).
+    """
+    n, n_col = p_bar.shape
+    cyls = list(cylinders or range(1, n_col + 1))
+    per: dict[int, list[float]] = {c: [] for c in cyls}
+    socs: list[float] = []
+    rejected: list[tuple[int, int, str]] = []
+    per_cycle = int(round(CYCLE_DEG / step_deg))
+    half = int(round(180.0 / step_deg))
+    theta = step_deg * (first_index + np.arange(n))
+    for col, cyl in enumerate(cyls):
+        tdc0 = geom.firing_tdc_deg[cyl - 1]
+        # the median cycle, from the nominal TDC (phase psi in 0..720)
+        psi = np.mod(theta - tdc0, CYCLE_DEG)
+        k = np.rint(psi / step_deg).astype(np.int64) % per_cycle
+        ok = np.isfinite(p_bar[:, col])
+        if not ok.any():
+            continue
+        folded = np.full(per_cycle, np.nan)
+        order = np.argsort(k[ok], kind="stable")
+        ks, ps = k[ok][order], p_bar[ok, col][order]
+        bounds = np.searchsorted(ks, np.arange(per_cycle + 1))
+        for j in range(per_cycle):
+            if bounds[j + 1] > bounds[j]:
+                folded[j] = np.median(ps[bounds[j]:bounds[j + 1]])
+        if not np.isfinite(folded).any():
+            continue
+        x_pk = float(np.nanargmax(folded)) * step_deg  # peak after the nominal TDC, deg (0..720)
+        guess = x_pk - 10.0  # fired: the peak lies some 5..20 deg after TDC
+        k_first = math.ceil((theta[0] + 180.0 - tdc0 - guess) / CYCLE_DEG)
+        k_last = math.floor((theta[-1] - 180.0 - tdc0 - guess) / CYCLE_DEG)
+        for kc in range(k_first, k_last + 1):
+            centre = tdc0 + guess + CYCLE_DEG * kc
+            i0 = int(round(centre / step_deg)) - first_index
+            trace = p_bar[i0 - half:i0 + half + 1, col]
+            x_local = step_deg * np.arange(-half, half + 1) + (step_deg * (i0 + first_index) - centre)
+            res = analyse_fired_cycle(geom, x_local, trace, 0.0)
+            if isinstance(res, str):
+                rejected.append((kc, cyl, res))
+                continue
+            # TDC at theta = centre + res["tdc"] = nominal tdc0 - offset (index frame)  ->  offset
+            per[cyl].append(_wrap_180(-(guess + res["tdc"])))
+            socs.append(res["soc"])
+    stats = MethodStats("fired", {c: np.asarray(v) for c, v in per.items()})
+    return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan)
+
+
+def _index_frame_pressure(path: str | Path, *, calibration, engine, step_deg: float):
+    """Process ``path`` in the index frame (offset 0): (config, info, continuous pressure or None,
+    excluded-revolution details)."""
+    from ..recording import blocks as B
+    from ..recording.info import RecordingInfo
+    from ..recording.reader import open_recording
+    from .coalesce import coalesce
+    from .offline import COALESCE_S, raw_topics, read_blocks
+    from .pipeline import PipelineConfig, run
+
+    rec = open_recording(path)
+    info = RecordingInfo.from_recording(rec)
+    try:
+        topics = raw_topics(info)
+    except ValueError as e:
+        raise TdcError(str(e)) from None
+    config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
+                                          tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)
+    pressure: list = []
+    skipped: list[str] = []
+    for d in run(coalesce(read_blocks(rec, topics), COALESCE_S), config):
+        if isinstance(d, B.CylinderPressure):
+            pressure.append(d)
+        elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
+            skipped.append(d.detail)
+    return config, info, _continuous_pressure(pressure), skipped
+
+
+def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
+                          engine: EngineDescription | None = None, step_deg: float = 0.2) -> FiredTdcResult:
+    """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
+    from the compression before combustion (:func:`fired_tdc_from_pressure`).
+
+    Raises
+    ------
+    TdcError
+        No cylinder pressure came out of processing.
+    """
+    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
+                                                        step_deg=step_deg)
+    if cont is None:
+        raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
+                       f"revolution excluded{': ' + skipped[0] if skipped else ''})")
+    res = fired_tdc_from_pressure(config.geometry, *cont, cylinders=config.cylinders)
+    tp = info.test_point
+    res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
+    if skipped:
+        res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
     return res
