@@ -56,7 +56,7 @@ class MetricsConfig:
 #: fields of the recorded :class:`~crankpress.recording.blocks.CycleMetrics` (declared
 #: there, once), then the apparent heat release ``heat_j``, which the block leaves out.
 FIGURES = tuple(f.name for f in fields(CycleMetrics)
-                if f.name not in ("cycle", "cylinder", "firing_tdc_deg", "time_s", "source")) + ("heat_j",)
+                if f.name not in ("cycle", "cylinder", "firing_tdc_deg", "time_s", "source", "flags")) + ("heat_j",)
 
 
 

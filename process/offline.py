@@ -50,6 +50,8 @@ class ProcessSummary:
     wall_s: float = 0.0
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
+    flags: list = field(default_factory=list)  # CycleFlag bits of every CycleMetrics
+    tdc_note: str = ""  # how the TDC offset was found, when it was estimated (crankpress process)
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
     engine: str = ""  # the engine used and its one source (describe_engine)
 
@@ -62,6 +64,7 @@ class ProcessSummary:
         elif isinstance(d, B.CycleMetrics):
             self.pmax_bar.append(d.pmax_bar)
             self.imep_net_bar.append(d.imep_net_bar)
+            self.flags.append(d.flags)
 
 
 def raw_topics(info: RecordingInfo) -> list[str]:
@@ -200,8 +203,11 @@ def engine_as_processed(desc: EngineDescription, config: PipelineConfig) -> dict
     """The ``engine`` section of a derived recording: the engine as the chain used it. The
     encoder path takes a TDC offset that is not known as 0 (its angles count from the index),
     so its derived file says 0; the tooth path keeps it not known (the wheel frame)."""
-    if desc.tdc_offset_deg is None and config.kind == "encoder":
-        desc = replace(desc, tdc_offset_deg=0.0)
+    offset = config.tdc_offset_deg  # stated, declared by the source, or estimated (process)
+    if offset is None and config.kind == "encoder":
+        offset = 0.0
+    if desc.tdc_offset_deg != offset:
+        desc = replace(desc, tdc_offset_deg=offset)
     return desc.to_metadata(with_source=True)
 
 
@@ -274,13 +280,43 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  {name:<18} {count:>7}")
     if s.pressure:
         lines.append("  " + describe_pressure(s.pressure))
+    if s.tdc_note:
+        lines.append("  " + s.tdc_note)
     if s.pmax_bar:
-        p, imep = np.array(s.pmax_bar), np.array(s.imep_net_bar)
-        lines.append(f"  Pmax {p.mean():.2f} bar (COV {100 * p.std() / p.mean():.1f} %), "
-                     f"net IMEP {imep.mean():.3f} bar (COV {100 * imep.std() / imep.mean():.2f} %)")
+        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags))
     if s.excluded_revolutions:
         lines.append(f"  {len(s.excluded_revolutions)} revolutions excluded, e.g. {s.excluded_revolutions[0]}")
     if s.skipped_cycles:
         lines.append(f"  {len(s.skipped_cycles)} cylinder-cycles skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
     return "\n".join(lines)
+
+
+def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int]) -> list[str]:
+    """The summary lines of the per-cycle figures: means and COVs over the cycles without a
+    :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs, and
+    a warning instead of a figure whose COV cannot be a spread (:func:`~.flags.cov_problem`)."""
+    from ..recording.blocks import CycleFlag
+    from .flags import cov_problem, flag_counts
+
+    lines = []
+    what = {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
+            CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
+            CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "
+                                   "an arbitrary frame; state tdc_offset_deg in the engine description "
+                                   "(`crankpress tdc`)"}
+    for flag, n in flag_counts(flags).items():
+        lines.append(f"  warning: {n} of {len(flags)} cylinder-cycles flagged {flag.name}: {what[flag]}")
+    good = np.array([f == 0 for f in flags], dtype=bool)
+    if not good.any():
+        lines.append("  warning: no unflagged cylinder-cycle: no Pmax or IMEP printed")
+        return lines
+    p, imep = np.asarray(pmax_bar)[good], np.asarray(imep_net_bar)[good]
+    parts = []
+    for name, v, unit, fmt, cfmt in (("Pmax", p, "bar", ".2f", ".1f"), ("net IMEP", imep, "bar", ".3f", ".2f")):
+        problem = cov_problem(v)
+        cov = "COV not a spread: " + problem if problem else f"COV {100 * v.std() / v.mean():{cfmt}} %"
+        parts.append(f"{name} {v.mean():{fmt}} {unit} ({cov})")
+    n_out = int((~good).sum())
+    lines.append("  " + ", ".join(parts) + (f" over the {int(good.sum())} unflagged cylinder-cycles" if n_out else ""))
+    return lines

@@ -51,6 +51,7 @@ from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
+from .flags import cycle_flags
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, PressureState, pressure_init, pressure_step
@@ -178,7 +179,8 @@ class PipelineConfig:
             method = peg["method"]
         fields: dict[str, Any] = {
             "kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
-            "tdc_offset_deg": desc.tdc_offset_deg, "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
+            "tdc_offset_deg": desc.tdc_offset_deg if engine is not None else stated_tdc_offset_deg(info),
+            "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
             "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
@@ -293,6 +295,16 @@ class PipelineConfig:
         return self.calibration
 
 
+def stated_tdc_offset_deg(info: RecordingInfo) -> float | None:
+    """The TDC offset a recording states: its engine's ``tdc_offset_deg``, else the index angle
+    its encoder declares (``sensors.encoder.index_angle_deg``: a test bed that knows where it
+    mounted its encoder, the simulator), else None (not known)."""
+    if info.engine.tdc_offset_deg is not None:
+        return info.engine.tdc_offset_deg
+    declared = info.metadata.get("sensors", {}).get("encoder", {}).get("index_angle_deg")
+    return float(declared) if isinstance(declared, (int, float)) and not isinstance(declared, bool) else None
+
+
 @dataclass(frozen=True)
 class PipelineState:
     config: PipelineConfig
@@ -368,12 +380,13 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
         out.append(B.CylinderPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_cyl_bar, t0))
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
     ccs = cyc_out.cylinder_cycles
+    flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None)
     # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
-    for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()):
+    for cc, m, fl in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist(), flags):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
-                                  time_s=cc.t_firing_tdc_s))
+                                  time_s=cc.t_firing_tdc_s, flags=fl))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",

@@ -153,9 +153,6 @@ def run_process(args: argparse.Namespace) -> int:
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-        if engine.tdc_offset_deg is None:
-            print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
-                  "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
         from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
@@ -165,16 +162,49 @@ def run_process(args: argparse.Namespace) -> int:
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(args.encoder))
         cal = enc
+    tdc_options, tdc_note = _tdc_offset(args, info, override, cal)
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
                                 progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
-                                listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
+                                listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True),
+                                **tdc_options)
     if viewer is not None:
         viewer.close()
+    summary.tdc_note = tdc_note
     print(format_summary(summary))
     return 0
+
+
+def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, str]:
+    """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``
+    from the fired cycles (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), or ``({}, note)``
+    when there is no pressure or no usable estimate (every figure is then flagged TDC_UNKNOWN)."""
+    from ..process.pipeline import stated_tdc_offset_deg
+    from ..process.tdc import TdcError, find_fired_tdc_offset
+
+    stated = override.tdc_offset_deg if override is not None else stated_tdc_offset_deg(info)
+    if stated is not None or not info.analog_channels:
+        return {}, ""
+    frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    try:
+        res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
+        why = res.usable()
+    except TdcError as e:
+        res, why = None, str(e)
+    if why is not None or res is None:
+        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the fired cycles ({why}): "
+                f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
+                "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
+        print(note)
+        return {}, note
+    where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
+    note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
+            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
+            f"write it into {where}: `crankpress tdc {args.file} --fired -o engine.toml`")
+    print(note)
+    return {"tdc_offset_deg": res.offset_deg}, note
 
 
 COMMANDS = (add_calibrate, add_process)

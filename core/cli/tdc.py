@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from .options import add_command, add_input, add_output, add_overwrite
 
 if TYPE_CHECKING:
-    from ..process.tdc import TdcResult
+    from ..process.tdc import FiredTdcResult, TdcResult
 
 #: Largest accepted difference between the two methods, deg (``--tolerance``).
 DEFAULT_TOLERANCE_DEG = 0.2
@@ -53,6 +53,9 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
                    help="largest accepted difference between the two methods, deg (default %(default)s)")
     p.add_argument("--min-cycles", type=int, default=10,
                    help="warn when a cylinder has fewer usable cycles (default %(default)s)")
+    p.add_argument("--fired", action="store_true",
+                   help="estimate from fired cycles (the polytropic compression before combustion) instead of "
+                        "motored ones; taken without it when the recording has no usable motored cycle but fired ones")
 
 
 def _fmt(v: float) -> str:
@@ -92,6 +95,31 @@ def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> st
     return "\n".join(lines)
 
 
+def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
+    """Readable summary of a :class:`~crankpress.process.tdc.FiredTdcResult`."""
+    import numpy as np
+
+    from ..process.tdc import rejection_groups
+
+    speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
+    per = ", ".join(f"cyl {c} {float(np.median(v)):+.3f} ({len(v)})" for c, v in res.offsets.per_cylinder.items()
+                    if len(v))
+    lines = [f"TDC offset from the fired cycles of {source} ({speed}mode {res.mode or 'unknown'}; processed in the "
+             "index frame):",
+             f"  method: {res.method}",
+             f"  median {res.offset_deg:+.3f} deg, spread {res.std_deg:.3f} deg std over {res.n} cylinder-cycles "
+             f"(per cylinder: {per or '-'}); start of combustion found {res.soc_deg:+.1f} deg (median)",
+             "  known bias: heat loss and blow-by before combustion put the estimate early by up to about the "
+             "motored loss angle (0.5..1 deg; docs/processing-pressure.md)",
+             f"  cylinder-cycles used {res.n}, rejected {len(res.rejected)}"]
+    for n, example in rejection_groups(res.rejected):
+        lines.append(f"    {n} x {example}")
+    lines += [f"warning: {w}" for w in res.warnings]
+    lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
+                 f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
+    return "\n".join(lines)
+
+
 def _whole(x: float) -> bool:
     return abs(x - round(x)) < 1e-6
 
@@ -119,17 +147,37 @@ def run_tdc(args: argparse.Namespace) -> int:
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
     expected = engine.tdc_offset_deg if engine is not None and engine.tdc_offset_deg is not None else 0.0
-    res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
-                          step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
-    print(format_tdc_summary(res, args.file, args.tolerance))
-    if not res.disagreement_deg <= args.tolerance:
-        raise TdcError(f"{args.file}: the thermodynamic and symmetry methods differ by {res.disagreement_deg:.3f} "
-                       f"deg, more than --tolerance {args.tolerance:g} deg; nothing written. Check that the "
-                       "cycles are motored and the pegging (manifold channel), or record more cycles")
+    fired = args.fired
+    if not fired:
+        try:
+            res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
+                                  step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
+        except TdcError as e:
+            if "fired cycle" not in str(e):
+                raise
+            print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): estimating from the fired cycles")
+            fired = True
+    if fired:
+        from ..process.tdc import find_fired_tdc_offset
+
+        fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
+        print(format_fired_summary(fres, args.file))
+        why = fres.usable()
+        if why is not None:
+            raise TdcError(f"{args.file}: no TDC offset from the fired cycles: {why}; nothing written. Record "
+                           "motored (fuel-cut) cycles, `crankpress record --motored`")
+        offset = fres.offset_deg
+    else:
+        print(format_tdc_summary(res, args.file, args.tolerance))
+        if not res.disagreement_deg <= args.tolerance:
+            raise TdcError(f"{args.file}: the thermodynamic and symmetry methods differ by "
+                           f"{res.disagreement_deg:.3f} deg, more than --tolerance {args.tolerance:g} deg; nothing "
+                           "written. Check that the cycles are motored and the pegging (manifold channel), or "
+                           "record more cycles")
+        offset = res.offset_deg
     if args.output is not None:
         try:  # a user's file keeps its other keys and comments; else the recording's engine, whole
-            text = set_tdc_offset_text(args.engine.read_text() if args.engine else info.engine.to_toml(),
-                                       res.offset_deg)
+            text = set_tdc_offset_text(args.engine.read_text() if args.engine else info.engine.to_toml(), offset)
         except ValueError as e:
             raise ValueError(f"{args.output}: {e}") from None
         with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description") as tmp:

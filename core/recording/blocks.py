@@ -265,6 +265,21 @@ class MergedPressure:
     time_s: float
 
 
+class CycleFlag(enum.IntFlag):
+    """Why figures of a :class:`CycleMetrics` cannot be right (its ``flags``; 0 = none).
+
+    ``PMAX_AT_PEGGING``: Pmax at or below the pegged pressure at intake BDC (no compression
+    seen: a wrong TDC, a dead channel, a failed pegging). ``PMAX_AT_EDGE``: the angle of Pmax
+    at an end of its search window (the peak lies outside it). ``TDC_UNKNOWN``: the TDC
+    offset was neither stated nor estimated, so every figure (each depends on the crank
+    angle: the windows, the volumes and the pegging follow from it) is in an arbitrary frame.
+    """
+
+    PMAX_AT_PEGGING = 1
+    PMAX_AT_EDGE = 2
+    TDC_UNKNOWN = 4
+
+
 @dataclass(frozen=True, eq=False)
 class CycleMetrics(_CombustionFigures):
     """Combustion metrics of one cylinder in one cycle (processed or predicted)."""
@@ -274,6 +289,7 @@ class CycleMetrics(_CombustionFigures):
     mfb90_deg: float
     time_s: float
     source: str = "measured"  # "measured" or a model name
+    flags: int = 0  # CycleFlag: why its figures cannot be right (0 = none known)
 
 
 #: All block types, for registries and round-trip tests.

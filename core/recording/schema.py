@@ -144,6 +144,7 @@ MESSAGES = {
         (11, "mfb90_deg", "double"),
         (12, "time_s", "double"),
         (13, "source", "string"),
+        (15, "flags", "uint32"),  # CycleFlag (14: the highest sample)
     ],
     # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
     "ToothBlock": [

@@ -1,0 +1,74 @@
+"""Per-cycle flags: figures of a :class:`~crankpress.recording.blocks.CycleMetrics` that cannot be right.
+
+:func:`cycle_flags` sets the :class:`~crankpress.recording.blocks.CycleFlag` bits of every
+cylinder cycle from its pegged trace (not from the refined figures, so the rule does not
+depend on how Pmax is refined); :func:`summary_warnings` turns counts of flagged cycles and
+per-test-point statistics into the warnings a summary prints instead of a plain figure.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..recording.blocks import CycleFlag
+
+if TYPE_CHECKING:
+    from .cycle_store import CylinderCycle
+    from .metrics import MetricsConfig
+
+__all__ = ["cycle_flags", "flag_counts", "cov_problem", "COV_ABSURD_PERCENT"]
+
+#: A coefficient of variation above this, %, is not a test point's spread but a mix of
+#: unlike cycles (or a mean near zero): printed as a warning, not as a result.
+COV_ABSURD_PERCENT = 100.0
+
+
+def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: bool) -> list[int]:
+    """The :class:`CycleFlag` bits of every cylinder cycle (its fine trace, -360..360 deg local).
+
+    ``PMAX_AT_PEGGING``: the highest sample of the Pmax search window is at or below the
+    pressure at intake BDC (-180 deg), or not above 0 bar. ``PMAX_AT_EDGE``: that sample is
+    the first or the last of the window. ``TDC_UNKNOWN``: ``tdc_known`` is False.
+    """
+    lo, hi = config.pmax_search_deg
+    out = []
+    for cc in ccs:
+        th, p = cc.theta_local_deg, cc.p_bar
+        flags = CycleFlag(0) if tdc_known else CycleFlag.TDC_UNKNOWN
+        win = np.flatnonzero((th >= lo - 1e-9) & (th <= hi + 1e-9))
+        if win.size:
+            seg = p[win]
+            j = int(np.nanargmax(seg)) if np.isfinite(seg).any() else -1
+            p_bdc = float(np.interp(-180.0, th, p))
+            if j < 0 or not seg[j] > max(p_bdc, 0.0):
+                flags |= CycleFlag.PMAX_AT_PEGGING
+            if j in (0, win.size - 1):
+                flags |= CycleFlag.PMAX_AT_EDGE
+        out.append(int(flags))
+    return out
+
+
+def flag_counts(flags: Sequence[int]) -> dict[CycleFlag, int]:
+    """How many cycles carry each flag (only the flags that occur)."""
+    counts = {f: sum(1 for v in flags if v & f) for f in CycleFlag}
+    return {f: n for f, n in counts.items() if n}
+
+
+def cov_problem(values: Sequence[float]) -> str | None:
+    """Why the COV of ``values`` cannot be a test point's spread (a mean at or below 0, or a COV
+    above :data:`COV_ABSURD_PERCENT`), else None."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return "no finite value"
+    mean = float(v.mean())
+    if not mean > 0.0:
+        return f"mean {mean:.3g} at or below 0"
+    cov = 100.0 * float(v.std()) / mean
+    if not (math.isfinite(cov) and cov <= COV_ABSURD_PERCENT):
+        return f"COV {cov:.0f} % above {COV_ABSURD_PERCENT:g} %"
+    return None
