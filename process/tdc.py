@@ -369,6 +369,9 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         den = r0 - 2 * r1 + r2
         d = float(grid[j] + (0.5 * step * (r0 - r2) / den if den > 0 else 0.0))
         lo, hi = -10 * step, 10 * step
+    qf = _heat_fraction(geom, x_deg - d, p_bar)
+    if not qf > FIRED_HEAT_FRACTION:  # with the TDC found, not the rough one
+        return f"no combustion (heat release {100 * qf:.0f} % of the compression work: a motored cycle)"
     _, n = _polytropic_fit(geom.cylinder_volume_m3(x - d), p)
     return {"tdc": d, "n": n, "soc": soc - d, "window_end": end - d}
 
@@ -570,6 +573,8 @@ class FiredTdcResult:
 
     def usable(self) -> str | None:
         """None when the estimate may be used, else why not."""
+        if self.mode == "motored":
+            return "the recording's test_point.mode is 'motored': no combustion to fit; `crankpress tdc` on it"
         if self.n < FIRED_MIN_CYCLES:
             return (f"{self.n} usable fired cylinder-cycles (fewer than {FIRED_MIN_CYCLES}; "
                     f"{len(self.rejected)} rejected)")

@@ -148,14 +148,14 @@ def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
     assert minimal["bore_mm"] == pytest.approx(71.9) and minimal["compression_ratio"] == 10.5
 
 
-def test_tdc_refuses_a_fired_recording(tmp_path, capsys):
+def test_tdc_takes_a_fired_recording_by_the_fired_method(tmp_path, capsys):
     record(SimTestBed(speed_rpm=1200.0, load_nm=15.0, cycles=5, seed=2,
                       config=SimConfig().replace(adc={"sample_rate_hz": 25e3})), tmp_path / "fired.mcap",
            progress=False)
-    assert main(["tdc", str(tmp_path / "fired.mcap"), "-o", str(tmp_path / "engine.toml")]) == 2
-    err = capsys.readouterr().err
-    assert not (tmp_path / "engine.toml").exists()
-    assert "fired cycle" in err and "test_point.mode is 'test_point'" in err and "--motored" in err
+    assert main(["tdc", str(tmp_path / "fired.mcap"), "-o", str(tmp_path / "engine.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "no usable motored cycle" in out and "estimating from the fired cycles" in out
+    assert abs(tomllib.loads((tmp_path / "engine.toml").read_text())["engine"]["tdc_offset_deg"]) < 0.5
 
 
 def test_tdc_exits_non_zero_when_the_methods_disagree(motored, capsys):
