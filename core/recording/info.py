@@ -11,6 +11,7 @@ that wrote it in ``metadata["source"]["kind"]``), its channels, its engine
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import re
 from collections.abc import Iterable
@@ -101,7 +102,13 @@ def _recorded_engine(metadata: dict) -> tuple[EngineDescription, str]:
     if legacy_default or section.get("source") == EngineSource.DEFAULT.value:
         return EngineDescription.from_metadata(section, origin=DEFAULT_ORIGIN, source=EngineSource.DEFAULT), \
             DEFAULT_ORIGIN
-    return EngineDescription.from_metadata(section, origin=note), note
+    desc = EngineDescription.from_metadata(section, origin=note)
+    declared = metadata.get("sensors", {}).get("encoder", {}).get("index_angle_deg") \
+        if isinstance(metadata.get("sensors"), dict) else None
+    if desc.tdc_offset_deg is None and isinstance(declared, (int, float)) and not isinstance(declared, bool):
+        # a test bed that knows where it mounted its encoder's index (the simulator) states it there
+        desc = dataclasses.replace(desc, tdc_offset_deg=float(declared))
+    return desc, note
 
 
 @dataclass(frozen=True)

@@ -145,6 +145,7 @@ MESSAGES = {
         (12, "time_s", "double"),
         (13, "source", "string"),
         (14, "pmax_sample_bar", "double"),
+        (15, "flags", "uint32"),  # CycleFlag
     ],
     # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
     "ToothBlock": [

@@ -357,7 +357,7 @@ def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
 def test_engine_as_processed_and_the_plain_engine():
     """A recording's section carries the source; the plain engine (a model's validity range,
     comparisons between recordings) does not, so equal engines from different places are equal.
-    The encoder path stores an unknown offset as the 0 it used; the tooth path keeps it unknown."""
+    The section holds the offset the chain processed with, and none where it knew none."""
     from crankpress.process.offline import engine_as_processed
 
     a = EngineDescription(EngineGeometry(**ENGINE), source=EngineSource.MAPPING)
@@ -366,8 +366,8 @@ def test_engine_as_processed_and_the_plain_engine():
     assert "tdc_offset_deg" not in a.to_metadata()
     assert a.to_metadata(with_source=True)["source"] == "mapping"
     assert EngineDescription.from_metadata(a.to_metadata(with_source=True)).source is EngineSource.MAPPING
-    enc = engine_as_processed(a, PipelineConfig(kind="encoder"))
-    teeth = engine_as_processed(a, PipelineConfig(kind="teeth"))
-    assert (enc["tdc_offset_deg"], enc["source"]) == (0.0, "mapping") and "tdc_offset_deg" not in teeth
+    enc = engine_as_processed(a, PipelineConfig(kind="encoder", tdc_offset_deg=0.45))
+    teeth = engine_as_processed(a, PipelineConfig(kind="teeth", tdc_offset_deg=None))
+    assert (enc["tdc_offset_deg"], enc["source"]) == (0.45, "mapping") and "tdc_offset_deg" not in teeth
     known = dataclasses.replace(a, tdc_offset_deg=1.35)
-    assert engine_as_processed(known, PipelineConfig(kind="teeth"))["tdc_offset_deg"] == 1.35
+    assert engine_as_processed(known, PipelineConfig(kind="teeth", tdc_offset_deg=1.35))["tdc_offset_deg"] == 1.35
