@@ -46,6 +46,7 @@ import numba
 import numpy as np
 
 from ..recording.blocks import ToothBlock
+from ..wheel import Wheel
 from .calibration import EncoderCalibration
 from .edges import _unwrap
 from .kinematics import KinematicsState, kinematics_init
@@ -77,9 +78,9 @@ GAP_TOLERANCE = 5.0 / 3.0
 # fault codes of a revolution (the first fault found is reported)
 OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
 # carry layout (int64): previous two teeth (seq, ticks), sync, current revolution, counts of
-# slips and of revolutions kept without the tooth beside the gap
-C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE = range(11)
-N_CARRY = 11
+# slips and of revolutions kept without the tooth beside the gap, the last gap seen before sync
+C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE, C_EV = range(12)
+N_CARRY = 12
 
 
 class ToothStreamError(ValueError):
@@ -106,6 +107,12 @@ class TeethState:
     carry: np.ndarray = field(default_factory=lambda: _fresh_carry())
     carry_x: float = 0.0  # ratio that caused the open revolution's fault
     row: np.ndarray = field(default_factory=lambda: np.full(58, -1, np.int64))
+    wheel: Wheel | None = None  # None: the teeth - missing wheel with one gap
+
+    @property
+    def crank_wheel(self) -> Wheel:
+        """The wheel (:class:`~crankpress.wheel.Wheel`) the stage synchronises on."""
+        return self.wheel if self.wheel is not None else Wheel.missing_tooth(self.teeth, self.missing)
 
     @property
     def present(self) -> int:
@@ -129,39 +136,52 @@ class TeethState:
 
 def _fresh_carry() -> np.ndarray:
     c = np.zeros(N_CARRY, np.int64)
-    c[[C_S1, C_S2, C_SEQ0]] = (-10, -10, -1)
+    c[[C_S1, C_S2, C_SEQ0, C_EV]] = (-10, -10, -1, -1)
     return c
 
 
-def teeth_init(teeth: int = 60, missing: int = 2) -> TeethState:
-    """Fresh state for a ``teeth - missing`` wheel (default 60-2)."""
+def teeth_init(teeth: int = 60, missing: int = 2, *, wheel: Wheel | None = None) -> TeethState:
+    """Fresh state for a ``teeth - missing`` wheel (default 60-2), or for ``wheel`` (any
+    :class:`~crankpress.wheel.Wheel`; ``teeth`` / ``missing`` are then its positions and
+    missing positions)."""
+    if wheel is not None:
+        w = wheel if not wheel.single_gap else None
+        return TeethState(teeth=wheel.positions, missing=wheel.missing, wheel=w,
+                          row=np.full(wheel.n_teeth, -1, np.int64))
     if not (teeth >= 8 and 1 <= missing <= teeth // 4):
         raise ValueError(f"need teeth >= 8 and 1 <= missing <= teeth/4, got {teeth}-{missing}")
     return TeethState(teeth=teeth, missing=missing, row=np.full(teeth - missing, -1, np.int64))
 
 
 @numba.njit(cache=True)
-def _tooth_fault(p, g, have_ratio, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio):
-    """Fault code of one tooth at wheel position ``p`` (0 = first after the gap)."""
+def _tooth_fault(p, g, have_ratio, ratio, d1, exp_ratio, event, wide, threshold, glitch_ratio):
+    """Fault code of one tooth at wheel position ``p`` (0 = first after the reference gap)."""
     if have_ratio and d1 <= 0:
         return NONINC
-    if (g == 1) != (p == 0):
+    ev = event[p] == 1
+    if (g == 1) != ev:
         return FLAG
     if have_ratio:
-        if (ratio > gap_ratio) != (p == 0):
+        if (ratio > threshold) != ev:
             return RATIO
-        e = 1.0
         tol = glitch_ratio
-        if p == 0:
-            e = n_missing + 1.0
-        elif p == 1:
-            e = 1.0 / (n_missing + 1.0)
-        if p <= 1 or p == n_rev - 1:
+        if wide[p] == 1:
             tol = max(glitch_ratio, GAP_TOLERANCE)
-        x = ratio / e
+        x = ratio / exp_ratio[p]
         if x > tol or x < 1.0 / tol:
             return GLITCH
     return OK
+
+
+@numba.njit(cache=True)
+def _classify(x, class_ratio):
+    """Index of the expected gap ratio nearest to ``x`` (in log)."""
+    best, k = np.inf, 0
+    for j in range(class_ratio.shape[0]):
+        d = abs(np.log(x / class_ratio[j]))
+        if d < best:
+            best, k = d, j
+    return k
 
 
 @numba.njit(cache=True)
@@ -195,11 +215,36 @@ def _open(c, cx, row, rev, f, p, x):
 @numba.njit(cache=True)
 def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
                 index, start, stop, code, pos, xr, n_have, marks):
-    """Missing-tooth sync and revolution checks over consecutive received teeth.
+    """:func:`_sync_wheel` on a ``teeth - missing`` wheel with one gap (``row.shape[0]`` teeth)."""
+    n_rev = row.shape[0]
+    exp_ratio = np.ones(n_rev)
+    exp_ratio[0] = n_missing + 1.0
+    exp_ratio[1] = 1.0 / (n_missing + 1.0)
+    event = np.zeros(n_rev, np.uint8)
+    event[0] = 1
+    wide = np.zeros(n_rev, np.uint8)
+    wide[0] = wide[1] = wide[n_rev - 1] = 1
+    ev_class = np.full(n_rev, -1, np.int64)
+    ev_class[0] = 0
+    ev_count = np.full(n_rev, -1, np.int64)
+    ev_count[0] = n_rev
+    class_ratio = np.array([n_missing + 1.0])
+    return _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, class_ratio, False,
+                       gap_ratio, n_missing + 2.0, glitch_ratio, c, cx, row,
+                       index, start, stop, code, pos, xr, n_have, marks)
+
+
+@numba.njit(cache=True)
+def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, class_ratio, need_count,
+                threshold, beside_ratio, glitch_ratio, c, cx, row,
+                index, start, stop, code, pos, xr, n_have, marks):
+    """Gap sync and revolution checks over consecutive received teeth, any wheel.
 
     ``seq`` / ``ticks`` / ``gap``: sequence numbers (increasing, gaps = lost teeth),
-    int64 ticks and device gap flags. ``c`` / ``cx`` / ``row`` carry the state (updated
-    in place). Completed revolutions go to the output rows; returns their number.
+    int64 ticks and device gap flags. The wheel enters as the per-tooth tables of
+    :class:`~crankpress.wheel.SyncTables` (``exp_ratio`` .. ``beside_ratio``). ``c`` / ``cx``
+    / ``row`` carry the state (updated in place). Completed revolutions go to the output
+    rows; returns their number.
     """
     n_rev = row.shape[0]
     n_out = 0
@@ -211,12 +256,17 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
         if have:
             d0 = c[C_T1] - c[C_T2]
             ratio = d1 / d0 if d0 > 0 else np.inf
-        if c[C_SEQ0] < 0:  # not synchronised: both indicators must agree on a gap
-            if g == 1 and have and d1 > 0 and ratio > gap_ratio and np.isfinite(ratio):
-                c[C_SEQ0] = s
-                _open(c, cx, row, 0, OK, 0, 0.0)
-                row[0] = t
-                c[C_NHAVE] = 1
+        if c[C_SEQ0] < 0:  # not synchronised: both indicators must agree on the reference gap
+            if g == 1 and have and d1 > 0 and ratio > threshold and np.isfinite(ratio):
+                found = _classify(ratio, class_ratio) == ev_class[0]
+                if found and need_count:  # gaps alike: the teeth since the previous gap tell
+                    found = c[C_EV] >= 0 and s - c[C_EV] == ev_count[0]
+                c[C_EV] = s
+                if found:
+                    c[C_SEQ0] = s
+                    _open(c, cx, row, 0, OK, 0, 0.0)
+                    row[0] = t
+                    c[C_NHAVE] = 1
         else:
             expected = c[C_S1] + 1
             if s > expected:  # teeth expected .. s-1 lost
@@ -229,10 +279,20 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
             rel = s - c[C_SEQ0]
             r = rel // n_rev
             p = rel - r * n_rev
-            f = _tooth_fault(p, g, have, ratio, d1, n_missing, n_rev, gap_ratio, glitch_ratio)
-            slip = p != 0 and g == 1 and have and d1 > 0 and ratio > gap_ratio
-            beside = slip and p == n_rev - 1 and c[C_CODE] == OK
-            if beside and ratio / (n_missing + 2.0) < GAP_TOLERANCE and ratio / (n_missing + 2.0) > 1.0 / GAP_TOLERANCE:
+            f = _tooth_fault(p, g, have, ratio, d1, exp_ratio, event, wide, threshold, glitch_ratio)
+            slip = event[p] == 0 and g == 1 and have and d1 > 0 and ratio > threshold
+            e = 0
+            if slip:  # which gap it is: the nearest one of its size
+                k = _classify(ratio, class_ratio)
+                best = n_rev + 1
+                for q in range(n_rev):
+                    if ev_class[q] == k:
+                        dq = (p - q) % n_rev
+                        dd = dq if dq <= n_rev // 2 else n_rev - dq
+                        if dd < best:
+                            best, e = dd, q
+            beside = slip and e == 0 and p == n_rev - 1 and c[C_CODE] == OK
+            if beside and ratio / beside_ratio < GAP_TOLERANCE and ratio / beside_ratio > 1.0 / GAP_TOLERANCE:
                 # one edge short and a gap one pitch too long: the tooth before the gap gave
                 # no edge (attenuated); keep the revolution without it
                 c[C_BESIDE] += 1
@@ -246,16 +306,25 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
                 c[C_SLIPS] += 1
                 if c[C_CODE] == OK:
                     c[C_CODE], c[C_POS], cx[0] = SLIP, p, ratio
-                if p > n_rev // 2:  # gap came early: close the short revolution
-                    n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr,
-                                  n_have, marks)
-                    new_rev = c[C_REV] + 1
-                else:  # gap came late: drop the few teeth since the missed tooth 0
-                    new_rev = c[C_REV]
-                c[C_SEQ0] = s - n_rev * new_rev
-                _open(c, cx, row, new_rev, OK, 0, 0.0)
-                row[0] = t
-                c[C_NHAVE] = 1
+                a = c[C_REV] * n_rev + p
+                dq = (p - e) % n_rev
+                a2 = a - dq if dq <= n_rev // 2 else a + (n_rev - dq)  # the gap's nearest place
+                if a2 >= n_rev * (c[C_REV] + 1):  # gap came early: close the short revolution
+                    n_out = _emit(c, cx, row, t if e == 0 else -1, n_out, index, start, stop, code, pos,
+                                  xr, n_have, marks)
+                    c[C_SEQ0] = s - a2
+                    _open(c, cx, row, c[C_REV] + 1, OK if e == 0 else SLIP, e, ratio if e else 0.0)
+                    row[e] = t
+                    c[C_NHAVE] = 1
+                elif e == 0:  # gap came late: drop the few teeth since the missed tooth 0
+                    c[C_SEQ0] = s - n_rev * c[C_REV]
+                    _open(c, cx, row, c[C_REV], OK, 0, 0.0)
+                    row[0] = t
+                    c[C_NHAVE] = 1
+                else:  # another gap: the open revolution (flagged) goes on from it
+                    c[C_SEQ0] = s - (n_rev * c[C_REV] + e)
+                    row[e] = t
+                    c[C_NHAVE] += 1
             elif r == c[C_REV] + 1:  # p == 0: closes the open revolution, opens the next
                 if f != OK and c[C_CODE] == OK:
                     c[C_CODE], c[C_POS], cx[0] = f, 0, ratio
@@ -274,31 +343,38 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
     return n_out
 
 
-def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2) -> str:
+def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2,
+                 wheel: Wheel | None = None) -> str:
     """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen, where,
-    and what to change (docs/importing.md, "Real crank wheels")."""
-    wheel = f"{n_rev + missing}-{missing}"
-    lo, hi = (missing + 1) / GAP_TOLERANCE, (missing + 1) * GAP_TOLERANCE
+    and what to change (docs/importing.md, "Real crank wheels"). ``wheel``: the wheel when it
+    is not the ``n_rev + missing`` - ``missing`` one."""
+    w = wheel if wheel is not None else Wheel.missing_tooth(n_rev + missing, missing)
+    wheel_name = w.name
+    tables = w.sync_tables
+    keys = "teeth/missing" if w.single_gap else "wheel"
     if code == LOST:
         return f"{p} teeth lost (sequence gap)"
     if code == FLAG:
-        return (f"gap flag at tooth {p}, where the count expects no gap" if p else
-                "no gap flag at tooth 0, where the count expects the gap: an edge too many or missed in "
-                "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
-                + wheel)
+        if tables.event[p % w.n_teeth]:
+            return (f"no gap flag at tooth {p}, where the count expects the gap: an edge too many or missed in "
+                    "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
+                    + wheel_name)
+        return f"gap flag at tooth {p}, where the count expects no gap"
     if code == RATIO:
-        if p:
+        if not tables.event[p % w.n_teeth]:
             return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
                     f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
-                    f"the wheel is not {wheel}")
-        return (f"interval ratio {x:.2f} at tooth 0 is not a gap (a {wheel} gap is {lo:.1f}-{hi:.1f}): "
+                    f"the wheel is not {wheel_name}")
+        e = float(tables.ratio[p % w.n_teeth])
+        return (f"interval ratio {x:.2f} at tooth {p} is not a gap (a {wheel_name} gap is "
+                f"{e / GAP_TOLERANCE:.1f}-{e * GAP_TOLERANCE:.1f}): "
                 "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
-                "thresholds or auto_hysteresis), or the wheel is not " + wheel)
+                "thresholds or auto_hysteresis), or the wheel is not " + wheel_name)
     if code == GLITCH:
-        if p <= 1 or p == n_rev - 1:
+        if tables.wide[p % w.n_teeth]:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
                     f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
-                    f"attenuated tooth there) and that the wheel is {wheel}")
+                    f"attenuated tooth there) and that the wheel is {wheel_name}")
         if x > 1.0:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an edge missed "
                     "before it: a tooth too small for the thresholds, lower them; or a displaced edge)")
@@ -309,15 +385,25 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2)
     if code == SLIP:
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
                 f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution: check the "
-                f"thresholds, and that the mapping's teeth/missing ({wheel}) match the wheel)")
+                f"thresholds, and that the mapping's {keys} ({wheel_name}) match the wheel)")
     return ""
 
 
 def _check_block(state: TeethState, block: ToothBlock) -> TeethState:
+    if block.pattern or state.wheel is not None:
+        have_w, want_w = block.wheel, state.crank_wheel
+        if have_w != want_w and (block.pattern or block.teeth):
+            raise ToothStreamError(f"tooth block of wheel {block.channel!r} is a {have_w.name} wheel, "
+                                   f"the stage expects {want_w.name}")
+        return _check_timer(state, block)
     for name, have, want in (("teeth", block.teeth, state.teeth), ("missing", block.missing, state.missing)):
         if have and have != want:
             raise ToothStreamError(f"tooth block of wheel {block.channel!r} says {name}={have}, "
                                    f"the stage expects {want}")
+    return _check_timer(state, block)
+
+
+def _check_timer(state: TeethState, block: ToothBlock) -> TeethState:
     if state.timer_hz is not None and (block.timer_hz != state.timer_hz or block.bits != state.bits):
         raise ToothStreamError(
             f"tooth block timer {block.timer_hz:g} Hz / {block.bits} bits, stream uses "
@@ -370,7 +456,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     """
     state = _check_block(state, block)
     n = len(block)
-    n_rev = state.present
+    n_rev = state.row.shape[0]
     raw = np.ascontiguousarray(block.ticks)
     origin = state.origin_raw if state.origin_raw is not None else (int(raw[0]) if n else None)
     ticks = np.empty(n, np.int64)
@@ -388,11 +474,13 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     code, pos, n_have = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
     xr = np.empty(cap)
     marks = np.full((cap, n_rev), -1, np.int64)
-    m = _sync_teeth(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), state.missing,
-                    gap_ratio(state.missing), GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr,
-                    n_have, marks)
+    wheel = state.crank_wheel
+    tb = wheel.sync_tables
+    m = _sync_wheel(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), tb.ratio, tb.event, tb.wide,
+                    tb.event_class, tb.event_count, tb.class_ratio, tb.need_count, tb.threshold, tb.beside_ratio,
+                    GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr, n_have, marks)
     reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev,
-                                                 state.missing))
+                                                 state.missing, wheel))
                     for i in range(m) if code[i] != OK)
     out = Revolutions(index=index[:m], start_ticks=start[:m], end_ticks=stop[:m],
                       mark_ticks=marks[:m], valid=code[:m] == OK, n_marks=n_have[:m],
@@ -406,14 +494,16 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
 
 def tooth_kinematics_init(calibration: ToothCalibration | None = None, *, teeth: int = 60, missing: int = 2,
                           step_deg: float | None = None, timer_hz: float,
-                          skip_beside_gap: bool = False) -> KinematicsState:
+                          skip_beside_gap: bool = False, wheel: Wheel | None = None) -> KinematicsState:
     """Kinematics stage state for tooth revolutions (the encoder path's stage, reused).
 
     Parameters
     ----------
     calibration : ToothCalibration, optional
         Learned tooth angles (:mod:`crankpress.process.tooth_calibration`); None = the
-        nominal pitch ``360 / teeth``.
+        wheel's nominal tooth angles.
+    wheel : Wheel, optional
+        The wheel; default the ``teeth - missing`` one.
     step_deg : float, optional
         Uniform grid step; default the nominal pitch (6 deg on a 60-2 wheel, 60 samples
         per revolution, so the 18th-order filter has its cut-off at 0.6 x Nyquist), halved
@@ -434,18 +524,19 @@ def tooth_kinematics_init(calibration: ToothCalibration | None = None, *, teeth:
     across the gap too, where the two grid points inside it are interpolated from the
     teeth on both sides - then central differences and the zero-phase order filter.
     """
-    pitch = 360.0 / teeth
+    w = wheel if wheel is not None else Wheel.missing_tooth(teeth, missing)
+    pitch = w.pitch_deg
     step = pitch if step_deg is None else float(step_deg)
     while step_deg is None and 360.0 / step <= 2 * ORDER_FILTER_CUTOFF_ORDER:  # e.g. 36-1: 5 deg, not 10
         step /= 2.0
     if calibration is None:
-        tooth_deg = np.arange(teeth - missing) * pitch
+        tooth_deg = w.tooth_deg
     else:
         tooth_deg = np.asarray(calibration.tooth_deg, dtype=np.float64)
-        if tooth_deg.shape != (teeth - missing,):
-            raise ValueError(f"calibration has {tooth_deg.shape[0]} teeth, the wheel {teeth - missing}")
+        if tooth_deg.shape != (w.n_teeth,):
+            raise ValueError(f"calibration has {tooth_deg.shape[0]} teeth, the wheel {w.n_teeth}")
     table = EncoderCalibration(mark_deg=tooth_deg, source="tooth angles")
-    state = kinematics_init(table, ppr=teeth - missing, step_deg=step, timebase_hz=timer_hz)
+    state = kinematics_init(table, ppr=w.n_teeth, step_deg=step, timebase_hz=timer_hz)
     if skip_beside_gap:
         mark_deg = state.mark_deg.copy()
         mark_deg[-1] = np.nan  # runs() drops nodes without an angle

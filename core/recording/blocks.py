@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..wheel import Wheel
+
 
 class CounterKind(enum.IntEnum):
     """What the values of a counter block are."""
@@ -326,6 +328,12 @@ class ToothBlock:
         Time of the first tooth, s: on the ADC's time axis (sample 0 at 0 s) when the teeth
         were sampled beside an ADC (an imported pickup signal; the tooth path places the
         pressure by it), else since the recording's first tooth (a CAN log).
+    pattern : str
+        The wheel as :attr:`crankpress.wheel.Wheel.name` (a pattern string such as ``"36-2-1"``
+        or an ``x``/``.`` map); ``""`` (and every file written before the field existed): the
+        ``teeth - missing`` wheel with one gap. With a pattern, ``teeth`` is the wheel's pitch
+        positions and ``missing`` the positions without a tooth, and ``gap`` flags every tooth
+        after a gap (:attr:`crankpress.wheel.SyncTables.event`).
     """
 
     channel: str
@@ -337,6 +345,12 @@ class ToothBlock:
     teeth: int
     missing: int
     time_s: float
+    pattern: str = ""
+
+    @property
+    def wheel(self) -> Wheel:
+        """The wheel (:class:`crankpress.wheel.Wheel`) from :attr:`pattern`, else ``teeth - missing``."""
+        return Wheel.from_pattern(self.pattern) if self.pattern else Wheel.missing_tooth(self.teeth, self.missing)
 
     def __len__(self) -> int:
         return int(self.ticks.shape[0])

@@ -156,6 +156,7 @@ MESSAGES = {
         (7, "teeth", "uint32"),
         (8, "missing", "uint32"),
         (9, "time_s", "double"),
+        (10, "pattern", "string"),
     ],
     "CanFrameBlock": [
         (1, "channel", "string"),
