@@ -12,10 +12,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from ..recording.blocks import ToothBlock
 from ..recording.info import RecordingKind
+from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
 from .can_stream import ToothStreamDecoder
+from .sampled_edges import detect_wheel
 from .sources import Option, Source, SourceError
 
 if TYPE_CHECKING:
@@ -62,6 +67,13 @@ def read_can_log(path: str | Path) -> Iterator[can.Message]:
             yield msg
 
 
+def _tooth_times(block: ToothBlock) -> np.ndarray:
+    """Tooth times of a block, s on the decoder's unwrapped time axis."""
+    ticks = block.ticks.astype(np.int64)
+    d = np.diff(ticks) % (1 << block.bits)
+    return block.time_s + np.concatenate([[0], np.cumsum(d)]) / block.timer_hz
+
+
 class CanLogSource(Source):
     """A CAN log file as a source (``crankpress import LOG.blf -o OUT.mcap``).
 
@@ -75,6 +87,12 @@ class CanLogSource(Source):
         Bus name of the raw-frame topic ``/raw/can/<bus_channel>``.
     timer_hz : float, optional
         Device timer frequency if the log holds no status frame.
+    crank_wheel : str or Wheel, optional
+        The crank wheel (a pattern such as ``"36-2-1"``, crankpress.wheel). Either way the
+        wheel is detected from the tooth times (a first pass over the log): a stated wheel,
+        or the status frame's teeth / missing, that the times contradict is refused naming
+        both; a wheel with several gaps (which the status frame cannot describe) is taken
+        from the times.
     """
 
     name = "can-log"
@@ -84,24 +102,60 @@ class CanLogSource(Source):
     options = (
         Option("--bus-channel", str, "bus name for the raw CAN topic /raw/can/<name> (default can0)", "can0"),
         *STREAM_OPTIONS,
+        Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
+                                     "the tooth times)"),
     )
     metadata_sections = ("can",)
 
     def __init__(self, path: str | Path, *, layout: FrameLayout | None = None, bus_channel: str = "can0",
-                 timer_hz: float | None = None, decoder_kwargs: dict | None = None) -> None:
+                 timer_hz: float | None = None, decoder_kwargs: dict | None = None,
+                 crank_wheel: str | Wheel | None = None) -> None:
         self.path = Path(path)
         _open_log(self.path).stop()  # a missing or foreign file fails before any output exists
         self.layout = layout or FrameLayout()
+        try:
+            stated = parse_wheel(crank_wheel) if crank_wheel else None
+        except WheelError as exc:
+            raise SourceError(f"{self.path}: --crank-wheel: {exc}") from None
+        wheel = self._wheel(stated, bus_channel, timer_hz, decoder_kwargs or {})
         self.decoder = ToothStreamDecoder(self.layout, bus_channel=bus_channel,
-                                          timer_hz=timer_hz, **(decoder_kwargs or {}))
+                                          timer_hz=timer_hz, wheel=wheel, **(decoder_kwargs or {}))
+
+    def _wheel(self, stated, bus_channel, timer_hz, kwargs):
+        """The wheel of the log's tooth stream: detected from a first pass over its tooth times,
+        checked against the stated wheel and the status frame's teeth / missing."""
+        dec = ToothStreamDecoder(self.layout, bus_channel=bus_channel, timer_hz=timer_hz, **kwargs)
+        times = []
+        try:
+            for msg in read_can_log(self.path):
+                times += [_tooth_times(b) for b in dec.feed_message(msg) if isinstance(b, ToothBlock)]
+            times += [_tooth_times(b) for b in dec.finish() if isinstance(b, ToothBlock)]
+        except SourceError:
+            return stated  # the import itself reports what is wrong with the log
+        guess = detect_wheel(np.concatenate(times)) if times else None
+        status = (Wheel.missing_tooth(dec.teeth, dec.missing)
+                  if dec.teeth and dec.missing and dec.missing <= dec.teeth // 4 else None)
+        found = guess.wheel if guess is not None and guess.share >= 0.5 else None
+        if found is None:
+            return stated
+        for what, w in (("--crank-wheel states", stated), ("the status frame says", status)):
+            if w is not None and w != found and not (w.single_gap and found.single_gap and
+                                                     w.positions == found.positions and
+                                                     abs(w.missing - found.missing) <= 1):
+                raise SourceError(f"{self.path}: {what} {w.name}, the tooth times show {found.name} "
+                                  f"({guess.describe()}); state --crank-wheel {found.name} or check the log")
+        if stated is not None:
+            return stated
+        return None if found.single_gap else found  # one gap: the status frame's teeth / missing, as always
 
     @classmethod
     def from_options(cls, path: str | Path, *, bus_channel: str = "can0", tooth_id: int = FrameLayout.tooth_id,
                      status_id: int = FrameLayout.status_id, extended_id: bool = False, fd: bool = False,
-                     timer_hz: float | None = None, wheel: str = FrameLayout.channel) -> CanLogSource:
+                     timer_hz: float | None = None, wheel: str = FrameLayout.channel,
+                     crank_wheel: str | None = None) -> CanLogSource:
         """The source of the log ``path`` from its :attr:`options`."""
         layout = FrameLayout(tooth_id=tooth_id, status_id=status_id, extended=extended_id, fd=fd, channel=wheel)
-        return cls(path, layout=layout, bus_channel=bus_channel, timer_hz=timer_hz)
+        return cls(path, layout=layout, bus_channel=bus_channel, timer_hz=timer_hz, crank_wheel=crank_wheel)
 
     def metadata(self) -> dict:
         return {"can": {"log_file": self.path.name, "layout": self.layout.to_dict(),

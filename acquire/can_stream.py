@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from ..recording.blocks import CanFrameBlock, Marker, ToothBlock
+from ..wheel import Wheel
 from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
 from .sources import SourceError
 
@@ -76,6 +77,10 @@ class ToothStreamDecoder:
     timer_hz, teeth, missing : optional
         Stream parameters if known beforehand; otherwise taken from the first status
         frame. A status frame that disagrees is flagged (``status_mismatch``).
+    wheel : Wheel, optional
+        The crank wheel when it has more than one gap (the status frame carries only its
+        positions and missing positions): the ToothBlocks carry its pattern, and ``teeth`` /
+        ``missing`` follow from it.
     block_teeth : int
         Teeth per :class:`ToothBlock` (shorter blocks at faults and at the end).
     block_frames : int
@@ -103,12 +108,15 @@ class ToothStreamDecoder:
     def __init__(self, layout: FrameLayout | None = None, *, bus_channel: str = "can0",
                  timer_hz: float | None = None, teeth: int | None = None,
                  missing: int | None = None, block_teeth: int = 232,
-                 block_frames: int = 256, reorder_depth: int = 8) -> None:
+                 block_frames: int = 256, reorder_depth: int = 8, wheel: Wheel | None = None) -> None:
         if block_teeth < 1 or block_frames < 1 or not 1 <= reorder_depth <= 64:
             raise ValueError("need block_teeth >= 1, block_frames >= 1, 1 <= reorder_depth <= 64")
         self.FAULT_KINDS = FAULT_KINDS
         self.layout = layout = layout or FrameLayout()
         self.bus_channel = str(bus_channel)
+        if wheel is not None:
+            teeth, missing = wheel.positions, wheel.missing
+        self.pattern = "" if wheel is None or wheel.single_gap else wheel.name
         self.timer_hz, self.teeth, self.missing = timer_hz, teeth, missing
         self._configured = {"timer_hz": timer_hz, "teeth": teeth, "missing": missing}
         self.bits = layout.bits
@@ -314,7 +322,7 @@ class ToothStreamDecoder:
         t = unwrapped / float(self.timer_hz)
         self._out.append(ToothBlock(self.layout.channel, float(self.timer_hz), self.bits,
                                     self._first_tooth, ticks, gaps, int(self.teeth or 0),
-                                    int(self.missing or 0), float(t[0])))
+                                    int(self.missing or 0), float(t[0]), self.pattern))
         self.counts["teeth"] += n
         if n_wraps:
             for i in np.flatnonzero(wraps):

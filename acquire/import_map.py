@@ -32,7 +32,7 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     low = -0.5                     # omit low/high: thresholds from the running amplitude
     high = 0.5
     teeth = 60                     # omit teeth/missing: detected from the edge periods
-    missing = 2
+    missing = 2                    # or wheel = "36-2-1" (a pattern), or tooth_angles_deg = [...]
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ import numpy as np
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, ToothBlock
 from ..recording.info import RecordingKind
+from ..wheel import Wheel, WheelError
 from .sampled_edges import (
     counter_block,
     detect_wheel,
@@ -83,8 +84,9 @@ _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_ste
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
-_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling"}
-_SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
+_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "wheel", "tooth_angles_deg", "timer_hz", "falling"}
+_SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing", "wheel",
+                               "tooth_angles_deg",
                                "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s",
                                "merge_split_teeth"}
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
@@ -283,6 +285,28 @@ def _check_sampled(name, t):
     if "teeth" in t and "missing" in t and not (t["teeth"] >= 8 and 1 <= t["missing"] <= t["teeth"] // 4):
         raise SourceError(f"mapping: {where}: teeth = {t['teeth']}, missing = {t['missing']} is not a wheel "
                           "with a missing-tooth gap (need teeth >= 8 and 1 <= missing <= teeth / 4)")
+    stated_wheel(where, t)
+
+
+def stated_wheel(where: str, t: dict) -> Wheel | None:
+    """The wheel a mapping table (``[sampled.<name>]``, ``[edges.<name>]``) states: ``wheel``
+    (a pattern such as ``"36-2-1"``), ``tooth_angles_deg`` (a list of angles), or ``teeth`` and
+    ``missing`` (one gap); None when it states none. The one reader of these keys."""
+    given = [k for k in ("wheel", "tooth_angles_deg") if k in t]
+    if len(given) > 1 or (given and ("teeth" in t or "missing" in t)):
+        found = ", ".join(k for k in ("wheel", "tooth_angles_deg", "teeth", "missing") if k in t)
+        raise SourceError(f"mapping: {where}: give the wheel once: wheel, tooth_angles_deg, or teeth and "
+                          f"missing (found {found})")
+    try:
+        if "wheel" in t:
+            return Wheel.from_pattern(t["wheel"])
+        if "tooth_angles_deg" in t:
+            return Wheel.from_tooth_angles(t["tooth_angles_deg"])
+        if "teeth" in t and "missing" in t:
+            return Wheel.missing_tooth(t["teeth"], t["missing"])
+    except WheelError as exc:
+        raise SourceError(f"mapping: {where}: {exc}") from None
+    return None
 
 
 def _sampled_edges(origin, name, t, v, fs):
@@ -295,30 +319,37 @@ def _sampled_edges(origin, name, t, v, fs):
                               window_s=float(t.get("auto_window_s", 0.05)), falling=falling)
 
 
-def _wheel_of(origin, name, t, edges):
-    """``(teeth, missing)`` of a sampled wheel: from the mapping, checked against the data,
-    or detected from the edge periods when the mapping omits them."""
-    where = f"sampled.{name}"
+def _wheel_of(origin, name, t, edges, where=None):
+    """The :class:`~crankpress.wheel.Wheel` of a tooth channel: from the mapping
+    (:func:`stated_wheel`), checked against the data, or detected from the edge periods
+    when the mapping states none. ``where`` names the table (default ``sampled.<name>``)."""
+    where = where or f"sampled.{name}"
     guess = detect_wheel(edges)
-    given = ("teeth" in t, "missing" in t)
-    if not all(given):
+    stated = stated_wheel(where, t)
+    if stated is None:
         if guess is None:
-            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular missing-tooth gap, "
-                              "so the wheel cannot be detected; give teeth and missing in the mapping, or "
-                              "check the thresholds (low/high, or auto_level/auto_hysteresis) and falling")
+            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular pattern of gaps, "
+                              "so the wheel cannot be detected; give the wheel in the mapping (wheel = \"36-2-1\", "
+                              "or teeth and missing), or check the thresholds (low/high, or "
+                              "auto_level/auto_hysteresis) and falling")
+        partial = "teeth" in t or "missing" in t
+        if not partial and guess.wheel is not None and not guess.wheel.single_gap:
+            return guess.wheel
         teeth = int(t.get("teeth", guess.teeth))
         missing = int(t.get("missing", teeth - guess.edges_per_rev))
-    else:
-        teeth, missing = int(t["teeth"]), int(t["missing"])
-    if guess is not None and guess.share >= 0.5 and not (
-            guess.teeth == teeth and abs(guess.missing - missing) <= 1):
-        raise SourceError(f"{origin}: {where}: {guess.describe()}; the mapping says {teeth}-{missing}. "
-                          f"Set teeth = {guess.teeth} and missing = {guess.missing} (or omit both to use "
-                          "the detected wheel), or check the thresholds and falling")
-    if not (teeth >= 8 and 1 <= missing <= teeth // 4):
-        raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
-                          "and missing in the mapping")
-    return teeth, missing
+        if not (teeth >= 8 and 1 <= missing <= teeth // 4):
+            raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
+                              "and missing in the mapping")
+        stated = Wheel.missing_tooth(teeth, missing)
+    if guess is not None and guess.share >= 0.5 and guess.wheel != stated and not (
+            stated.single_gap and guess.wheel.single_gap and guess.teeth == stated.positions
+            and abs(guess.missing - stated.missing) <= 1):
+        fix = (f"teeth = {guess.teeth} and missing = {guess.missing}" if guess.wheel.single_gap
+               else f"wheel = \"{guess.name}\"")
+        raise SourceError(f"{origin}: {where}: stated {stated.name}, the data show {guess.name}: {guess.describe()}. "
+                          f"Set {fix} (or omit the wheel to use the detected one), or check the thresholds "
+                          "and falling")
+    return stated
 
 
 def _prop(table, props, key, default):
@@ -379,15 +410,15 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         kind = t.get("kind", "teeth")
         if kind == "teeth" and t.get("merge_split_teeth", True):
             edges, _ = merge_split_teeth(edges)
-        teeth, missing = _wheel_of(origin, name, t, edges) if kind == "teeth" else (0, 0)
+        wheel = _wheel_of(origin, name, t, edges) if kind == "teeth" else None
         timer = float(t.get("timer_hz", 80e6))
         if not (timer > 0 and math.isfinite(timer)):
             raise SourceError(f"{origin}: sampled.{name}: timer_hz is {timer}; it must be > 0 Hz")
-        gap = find_gaps(edges, missing) if kind == "teeth" else None
+        gap = find_gaps(edges, wheel=wheel) if wheel is not None else None
         for a, b in _splits(edges, block_s):
-            if kind == "teeth":
+            if wheel is not None:
                 assert gap is not None
-                out.append(tooth_block(edges[a:b], gap[a:b], channel=name, teeth=teeth, missing=missing,
+                out.append(tooth_block(edges[a:b], gap[a:b], channel=name, wheel=wheel,
                                        timer_hz=timer, first_tooth=a))
             else:
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
+from ..wheel import Wheel, WheelError
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
            "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth"]
@@ -269,10 +270,11 @@ def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: f
 class WheelGuess:
     """What the edge periods say about a tooth wheel (:func:`detect_wheel`).
 
-    ``teeth`` / ``missing``: the wheel (pitch positions per revolution, teeth left out);
-    ``edges_per_rev``: the most common number of edges between two gaps and ``share`` the
-    fraction of revolutions that have it; ``gap_pitches``: the median gap period in pitches
-    (``missing + 1`` on a perfect wheel); ``revolutions``: complete revolutions seen.
+    ``teeth`` / ``missing``: the wheel (pitch positions per revolution, positions without a
+    tooth); ``edges_per_rev``: the most common number of edges per revolution and ``share``
+    the fraction of revolutions that show the wheel; ``gap_pitches``: the median reference
+    gap period in pitches (``missing + 1`` on a perfect one-gap wheel); ``revolutions``:
+    complete revolutions seen; ``wheel``: the :class:`~crankpress.wheel.Wheel`.
     """
 
     teeth: int
@@ -281,21 +283,105 @@ class WheelGuess:
     gap_pitches: float
     revolutions: int
     share: float
+    wheel: Wheel | None = None
+
+    @property
+    def name(self) -> str:
+        """The wheel's name (``"60-2"``, ``"36-2-1"`` ...)."""
+        return self.wheel.name if self.wheel is not None else f"{self.teeth}-{self.missing}"
 
     def describe(self) -> str:
+        if self.wheel is not None and not self.wheel.single_gap:
+            return (f"{self.edges_per_rev} edges per revolution in a {self.wheel.name} pattern "
+                    f"({self.wheel.describe()}; gaps {', '.join(str(m) for _, m in self.wheel.gaps) or 'none'}; "
+                    f"{self.share:.0%} of {self.revolutions} revolutions)")
         return (f"{self.edges_per_rev} edges per revolution with a gap of {self.gap_pitches:.1f} pitches "
                 f"({self.teeth}-{self.missing} wheel; {self.share:.0%} of {self.revolutions} revolutions)")
 
 
+#: Fraction of gap-to-gap spans that must repeat with the wheel's period for a wheel with
+#: several gaps (or an extra tooth) to be taken as detected.
+PATTERN_SHARE = 0.9
+
+
+def _period(seq, max_period=8):
+    """Smallest period ``k`` of the integer sequence ``seq`` (matches ``seq[i] == seq[i + k]``
+    for at least :data:`PATTERN_SHARE` of ``i``), or 0."""
+    for k in range(1, min(max_period, seq.size // 2) + 1):
+        if np.mean(seq[k:] == seq[:-k]) >= PATTERN_SHARE:
+            return k
+    return 0
+
+
+def _modal_window(seq_a, seq_c, k):
+    """The most common run of ``k`` consecutive (span, count) pairs starting at a multiple of
+    ``k`` phase-aligned to the first pair, and the share of windows equal to it."""
+    wins = [tuple(zip(seq_a[i:i + k].tolist(), seq_c[i:i + k].tolist()))
+            for i in range(0, seq_a.size - k + 1, k)]
+    vals, freq = np.unique(np.array([str(w) for w in wins]), return_counts=True)
+    best = vals[np.argmax(freq)]
+    return next(w for w in wins if str(w) == best), float(freq.max() / len(wins)), len(wins)
+
+
+def _detect_pattern(t, p, nb, gaps, min_revolutions):
+    """A wheel with several gaps per revolution: the spans (pitches) and tooth counts between
+    consecutive gaps repeat with a period of ``k > 1`` gaps."""
+    ends = gaps + 1  # the first tooth after each gap
+    seg_t = np.diff(t[ends])
+    pitch = np.array([np.median(nb[a:b]) for a, b in zip(gaps[:-1], gaps[1:])])
+    span = np.round(seg_t / pitch).astype(np.int64)
+    count = np.diff(gaps)
+    k = _period(span * 1000 + count)
+    if k <= 1:
+        return None
+    win, share, revs = _modal_window(span, count, k)
+    if revs < min_revolutions:
+        return None
+    pres, pos = [], 0
+    for a, c in win:
+        if not 0 < c < a:
+            return None
+        pres += list(range(pos, pos + c))
+        pos += a
+    try:
+        wheel = Wheel.from_layout(pos, pres)
+    except WheelError:
+        return None
+    gap_pitches = float(np.median(p[gaps] / nb[gaps]))
+    return WheelGuess(wheel.positions, wheel.missing, wheel.n_teeth, gap_pitches, revs, share, wheel)
+
+
+def _detect_extra_tooth(t, p, nb, min_revolutions):
+    """An ``N+1`` wheel: one pair of half-pitch periods per revolution, ``N + 1`` edges apart."""
+    short = np.flatnonzero((p < 0.7 * nb) & (np.concatenate([p[1:], [np.inf]]) < 0.7 * nb))
+    if short.size < min_revolutions + 1:
+        return None
+    counts = np.diff(short)
+    vals, freq = np.unique(counts, return_counts=True)
+    edges, share = int(vals[np.argmax(freq)]), float(freq.max() / counts.size)
+    if share < PATTERN_SHARE:
+        return None
+    try:
+        wheel = Wheel.from_pattern(f"{edges - 1}+1")
+    except WheelError:
+        return None
+    return WheelGuess(wheel.positions, wheel.missing, wheel.n_teeth, 1.0, int(counts.size), share, wheel)
+
+
 def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | None:
-    """Teeth and missing teeth of a wheel from its edge times (None if unclear).
+    """The wheel of a tooth signal from its edge times (None if unclear).
 
     A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
-    around it (a single missing tooth doubles the period); the edges between consecutive
-    gaps are counted, and ``teeth`` is the revolution time divided by the median pitch
-    (rounded), so a tooth beside the gap that is lost or split does not change it. When
-    some revolutions have one edge more than the most common count and a gap one pitch
-    shorter, the tooth beside the gap is taken as present but usually missed.
+    around it (a single missing tooth doubles the period). When the angle spans between
+    consecutive gaps (in pitches) and the edges between them repeat with a period of
+    several gaps, over at least ``min_revolutions`` revolutions and in
+    :data:`PATTERN_SHARE` of them, the wheel has several gaps (36-2-1, 36-2-2-2 ...) and its
+    layout is what one period shows. A signal without gaps but with one pair of half-pitch
+    periods per revolution is an ``N+1`` wheel. Otherwise, one gap: the edges between
+    consecutive gaps are counted, and ``teeth`` is the revolution time divided by the
+    median pitch (rounded), so a tooth beside the gap that is lost or split does not change
+    it. When some revolutions have one edge more than the most common count and a gap one
+    pitch shorter, the tooth beside the gap is taken as present but usually missed.
     Needs ``min_revolutions`` complete revolutions.
     """
     t = np.asarray(t_s, dtype=np.float64)
@@ -305,7 +391,10 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     nb = _neighbour_pitch(p)
     gaps = np.flatnonzero(p > 1.4 * nb)  # period index i: t[i] -> t[i + 1]
     if gaps.size < min_revolutions + 1:
-        return None
+        return _detect_extra_tooth(t, p, nb, min_revolutions)
+    multi = _detect_pattern(t, p, nb, gaps, min_revolutions)
+    if multi is not None:
+        return multi
     counts = np.diff(gaps)  # edges per revolution (gap to gap)
     rev_t = t[gaps[1:] + 1] - t[gaps[:-1] + 1]
     vals, freq = np.unique(counts, return_counts=True)
@@ -324,7 +413,8 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     missing = teeth - edges
     if teeth < 8 or not 1 <= missing <= teeth // 4:
         return None
-    return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), share)
+    return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), share,
+                      Wheel.missing_tooth(teeth, missing))
 
 
 def _neighbour_pitch(p, w=4):
@@ -359,15 +449,18 @@ def merge_split_teeth(t_s: ArrayLike, fraction: float = 0.6) -> tuple[np.ndarray
     return np.delete(out, pair + 1), int(pair.size)
 
 
-def find_gaps(t_s: ArrayLike, missing: int = 2, ratio: float | None = None) -> np.ndarray:
-    """Flag the first tooth after each missing-tooth gap (uint8, 1 = after the gap).
+def find_gaps(t_s: ArrayLike, missing: int = 2, ratio: float | None = None, *,
+              wheel: Wheel | None = None) -> np.ndarray:
+    """Flag the first tooth after each gap (uint8, 1 = after a gap, as the ratio sees it).
 
-    A tooth follows the gap when its period exceeds ``ratio`` times the previous
-    period (default ``1 + missing / 2``: 2.0 for a 60-2 wheel whose gap period is 3x).
-    The first tooth (no previous period) is never flagged.
+    A tooth follows a gap when its period exceeds ``ratio`` times the previous period
+    (default ``1 + missing / 2``: 2.0 for a 60-2 wheel whose gap period is 3x; with
+    ``wheel``, its :attr:`~crankpress.wheel.SyncTables.threshold`, so every tooth the wheel's
+    sync looks for is flagged). The first tooth (no previous period) is never flagged.
     """
     t = np.asarray(t_s, dtype=np.float64)
-    ratio = 1.0 + missing / 2.0 if ratio is None else ratio
+    if ratio is None:
+        ratio = 1.0 + missing / 2.0 if wheel is None else wheel.sync_tables.threshold
     gap = np.zeros(t.shape[0], dtype=np.uint8)
     if t.shape[0] >= 3:
         p = np.diff(t)
@@ -380,13 +473,20 @@ def _ticks(t_s, timebase_hz, bits):
 
 
 def tooth_block(t_s: ArrayLike, gap: ArrayLike, *, channel: str = "crank", teeth: int = 60, missing: int = 2,
-                timer_hz: float = 80e6, bits: int = 32, first_tooth: int = 0) -> ToothBlock:
+                timer_hz: float = 80e6, bits: int = 32, first_tooth: int = 0,
+                wheel: Wheel | None = None) -> ToothBlock:
     """A :class:`ToothBlock` from tooth edge times (s): ticks of a virtual ``timer_hz`` timer
-    started at t = 0 (the resolution of the interpolated edges, not a conversion)."""
+    started at t = 0 (the resolution of the interpolated edges, not a conversion). ``wheel``
+    (any :class:`~crankpress.wheel.Wheel`) replaces ``teeth`` / ``missing``; a one-gap wheel is
+    stored as ``teeth`` / ``missing`` alone, as before the pattern existed."""
     t = np.asarray(t_s, dtype=np.float64)
+    pattern = ""
+    if wheel is not None:
+        teeth, missing = wheel.positions, wheel.missing
+        pattern = "" if wheel.single_gap else wheel.name
     return ToothBlock(channel, float(timer_hz), int(bits), int(first_tooth),
                       _ticks(t, timer_hz, bits), np.asarray(gap, dtype=np.uint8), int(teeth),
-                      int(missing), float(t[0]) if t.size else 0.0)
+                      int(missing), float(t[0]) if t.size else 0.0, pattern)
 
 
 def counter_block(t_s: ArrayLike, *, channel: str = "deg", timebase_hz: float = 80e6, bits: int = 32,

@@ -45,7 +45,6 @@ is what a recording stores (``ToothBlock.pattern``) and messages show.
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass

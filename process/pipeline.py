@@ -438,9 +438,10 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
     cfg = state.config
     teeth_state, kin, origin = state.teeth, state.kin, state.tooth_origin
     if teeth_state is None:
-        teeth_state = teeth_init(block.teeth, block.missing)
+        wheel = block.wheel
+        teeth_state = teeth_init(wheel=wheel)
         table = tooth_mark_table(cfg.tooth_calibration(), block.teeth, block.missing,
-                                 None if cfg.tdc_offset_deg is None else cfg.index_angle_deg)
+                                 None if cfg.tdc_offset_deg is None else cfg.index_angle_deg, wheel)
         if cfg.skip_tooth_beside_gap:  # no node for it: Revolutions.runs drops marks without an angle
             table = EncoderCalibration(mark_deg=np.where(np.arange(table.ppr) == table.ppr - 1, np.nan,
                                                          table.mark_deg), source=table.source)

@@ -28,6 +28,7 @@ Stored as plain JSON (``kind = crankpress.tooth_calibration``), never a pickle.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ import numpy as np
 import scipy.interpolate
 
 from ..recording.blocks import Block, ToothBlock
+from ..wheel import Wheel, WheelError
 from .calibration import (
     SPLINE_DEGREE,
     CalibrationError,
@@ -73,20 +75,37 @@ class ToothCalibration(LearnedTable):
     teeth: int = 60
     missing: int = 2
     method: str = ""  # "coast_down", "overrun" or "nominal"
+    #: The wheel's :attr:`crankpress.wheel.Wheel.name`; "" = the ``teeth - missing`` wheel.
+    pattern: str = ""
+
+    @property
+    def wheel(self) -> Wheel:
+        """The wheel the table belongs to."""
+        return Wheel.from_pattern(self.pattern) if self.pattern else Wheel.missing_tooth(self.teeth, self.missing)
 
     @property
     def error_deg(self) -> np.ndarray:
         """Deviation of each tooth from its nominal angle, deg."""
-        return self.tooth_deg - np.arange(self.tooth_deg.shape[0]) * (360.0 / self.teeth)
+        if not self.pattern:
+            return self.tooth_deg - np.arange(self.tooth_deg.shape[0]) * (360.0 / self.teeth)
+        return self.tooth_deg - self.wheel.tooth_deg
 
     @classmethod
-    def nominal(cls, teeth: int = 60, missing: int = 2) -> ToothCalibration:
-        """Teeth exactly at the nominal pitch (the unlearned table)."""
+    def nominal(cls, teeth: int = 60, missing: int = 2, *, wheel: Wheel | None = None) -> ToothCalibration:
+        """Teeth exactly at their nominal angles (the unlearned table)."""
+        if wheel is not None and not wheel.single_gap:
+            return cls(wheel.tooth_deg, wheel.positions, wheel.missing, "nominal", wheel.name,
+                       source="nominal (not learned)")
         return cls(np.arange(teeth - missing) * (360.0 / teeth), teeth, missing, "nominal",
                    source="nominal (not learned)")
 
     def to_json(self) -> str:
-        return table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
+        text = table_to_json(self, TOOTH_CALIBRATION_KIND, TOOTH_CALIBRATION_VERSION, "tooth_deg")
+        if self.pattern:
+            return text
+        d = json.loads(text)  # a one-gap wheel's table is written as before the pattern existed
+        d.pop("pattern")
+        return json.dumps(d, indent=1)
 
     def save(self, path: str | Path, *, inputs: Iterable[str | Path] = ()) -> None:
         """Write the table as JSON; refuses to overwrite, or to write over ``inputs``."""
@@ -105,21 +124,32 @@ class ToothCalibration(LearnedTable):
                 raise CalibrationError(f"{origin}: {name} is {v!r}; expected a whole number")
         if not (teeth >= 4 and 0 <= missing < teeth // 2):
             raise CalibrationError(f"{origin}: a {teeth}-{missing} wheel cannot be right; expected e.g. 60-2 or 36-1")
+        nominal = np.arange(teeth - missing) * (360.0 / teeth)
+        wheel_name = f"{teeth}-{missing}"
+        if d.get("pattern"):
+            try:
+                wheel = Wheel.from_pattern(d["pattern"])
+            except WheelError as exc:
+                raise CalibrationError(f"{origin}: pattern: {exc}") from None
+            if (wheel.positions, wheel.missing) != (teeth, missing):
+                raise CalibrationError(f"{origin}: pattern {wheel.name} has {wheel.positions} positions and "
+                                       f"{wheel.missing} missing, the table says {teeth} and {missing}")
+            nominal, wheel_name = wheel.tooth_deg, wheel.name
         try:
             d["tooth_deg"] = tooth = np.asarray(d["tooth_deg"], dtype=np.float64)
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{origin}: tooth_deg must be a list of angles (deg) ({exc!r})") from None
-        n, pitch = teeth - missing, 360.0 / teeth
+        n, pitch = nominal.size, 360.0 / teeth
         if tooth.shape != (n,):
-            raise CalibrationError(f"{origin}: {tooth.size} tooth angles; a {teeth}-{missing} wheel has {n}")
+            raise CalibrationError(f"{origin}: {tooth.size} tooth angles; a {wheel_name} wheel has {n}")
         if not np.all(np.isfinite(tooth)):
             raise CalibrationError(f"{origin}: tooth_deg holds {int(np.sum(~np.isfinite(tooth)))} non-finite values")
         if np.any(np.diff(tooth) <= 0) or abs(tooth[0]) > pitch / 2 or tooth[-1] >= 360.0 - pitch:
             raise CalibrationError(f"{origin}: need {n} increasing tooth angles within one revolution")
-        err = np.abs(tooth - np.arange(n) * pitch)
+        err = np.abs(tooth - nominal)
         if err.max() > MAX_TOOTH_ERROR_PITCH * pitch:
             k = int(err.argmax())
-            raise CalibrationError(f"{origin}: tooth {k} is {err[k]:.3g} deg from its nominal {k * pitch:g} deg; a "
+            raise CalibrationError(f"{origin}: tooth {k} is {err[k]:.3g} deg from its nominal {nominal[k]:g} deg; a "
                                    f"table may differ by at most {MAX_TOOTH_ERROR_PITCH * pitch:g} deg "
                                    f"({MAX_TOOTH_ERROR_PITCH:g} of the pitch): is it of another wheel?")
         try:
@@ -151,7 +181,7 @@ def _segments(revolutions):
 def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, method: str = "coast_down",
                        teeth: int = 60, missing: int = 2, min_speed_fraction: float = 0.5,
                        skip_first: int = 1, whole_cycles: bool | None = None,
-                       min_revolutions: int = 4, source: str = "") -> ToothCalibration:
+                       min_revolutions: int = 4, source: str = "", wheel: Wheel | None = None) -> ToothCalibration:
     """Learn the tooth angles from the revolutions of a coast-down or overrun segment.
 
     Parameters
@@ -172,6 +202,8 @@ def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, m
         a four-stroke). Default: True for ``"overrun"``, False for ``"coast_down"``.
     min_revolutions : int
         Fewer usable revolutions in total is a :class:`CalibrationError`.
+    wheel : Wheel, optional
+        The wheel (its tooth angles are the nominal ones); default the ``teeth - missing`` one.
 
     Returns
     -------
@@ -180,9 +212,13 @@ def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, m
     if method not in ("coast_down", "overrun"):
         raise ValueError(f"method must be 'coast_down' or 'overrun', not {method!r}")
     whole = (method == "overrun") if whole_cycles is None else bool(whole_cycles)
+    multi = wheel is not None and not wheel.single_gap
     n_rev = teeth - missing
     pitch = 360.0 / teeth
     nominal = np.arange(n_rev) * pitch
+    if multi:
+        assert wheel is not None
+        teeth, missing, nominal = wheel.positions, wheel.missing, wheel.tooth_deg
     estimates = []
     for idx, start, marks, end in _segments(revolutions):
         if idx.shape[0] < 4:
@@ -208,7 +244,8 @@ def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, m
     err, stats = mean_of_estimates(estimates)
     err -= err.mean()
     return ToothCalibration(
-        tooth_deg=nominal + err, teeth=teeth, missing=missing, method=method, source=source, **stats,
+        tooth_deg=nominal + err, teeth=teeth, missing=missing, method=method,
+        pattern=wheel.name if multi and wheel is not None else "", source=source, **stats,
         extra={"whole_cycles": whole, "spline_degree": SPLINE_DEGREE})
 
 
@@ -219,7 +256,11 @@ def learn_tooth_angles_from_blocks(blocks: Iterable[Block], **kwargs: Any) -> To
         if not isinstance(block, ToothBlock):
             continue
         if state is None:
-            state = teeth_init(kwargs.get("teeth", 60), kwargs.get("missing", 2))
+            if block.pattern:
+                kwargs.setdefault("wheel", block.wheel)
+            wheel = kwargs.get("wheel")
+            state = (teeth_init(wheel=wheel) if wheel is not None else
+                     teeth_init(kwargs.get("teeth", 60), kwargs.get("missing", 2)))
         state, revs = teeth_step(state, block)
         timer_hz = block.timer_hz
         if len(revs):

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..wheel import Wheel
 from .calibration import EncoderCalibration
 from .order_filter import ORDER_FILTER_CUTOFF_ORDER
 from .revolutions import Revolutions
@@ -52,22 +53,25 @@ def frame_shift_deg(tdc_offset_deg: float | None) -> float:
     return float(tdc_offset_deg) % 360.0
 
 
-def tooth_angles_deg(calibration: ToothCalibration | None, teeth: int, missing: int) -> np.ndarray:
-    """Wheel-frame angle of each present tooth, deg: nominal pitch, or a tooth calibration's."""
+def tooth_angles_deg(calibration: ToothCalibration | None, teeth: int, missing: int,
+                     wheel: Wheel | None = None) -> np.ndarray:
+    """Wheel-frame angle of each present tooth, deg: the wheel's nominal angles (``wheel``, else
+    the ``teeth - missing`` wheel's pitch), or a tooth calibration's."""
+    w = wheel if wheel is not None else Wheel.missing_tooth(teeth, missing)
     if calibration is None:
-        return np.arange(teeth - missing) * (360.0 / teeth)
+        return w.tooth_deg
     tooth_deg = np.asarray(calibration.tooth_deg, dtype=np.float64)
-    if tooth_deg.shape != (teeth - missing,):
-        raise ValueError(f"tooth calibration has {tooth_deg.shape[0]} teeth, the wheel {teeth}-{missing} "
-                         f"has {teeth - missing}")
+    if tooth_deg.shape != (w.n_teeth,):
+        raise ValueError(f"tooth calibration has {tooth_deg.shape[0]} teeth, the wheel {w.name} "
+                         f"has {w.n_teeth}")
     return tooth_deg
 
 
 def tooth_mark_table(calibration: ToothCalibration | None, teeth: int, missing: int,
-                     tdc_offset_deg: float | None) -> EncoderCalibration:
+                     tdc_offset_deg: float | None, wheel: Wheel | None = None) -> EncoderCalibration:
     """The tooth angles in the chain's frame as the mark table the kinematics and pressure
     stages take (one mark per present tooth)."""
-    marks = tooth_angles_deg(calibration, teeth, missing) + frame_shift_deg(tdc_offset_deg)
+    marks = tooth_angles_deg(calibration, teeth, missing, wheel) + frame_shift_deg(tdc_offset_deg)
     source = calibration.source if calibration is not None else "nominal tooth pitch"
     return EncoderCalibration(mark_deg=marks, source=source)
 

@@ -1,9 +1,11 @@
-"""A 60-2 crank wheel and an "ECU" that streams its tooth times over CAN.
+"""A crank wheel (60-2 by default, any :class:`~crankpress.wheel.Wheel`) and an "ECU" that
+streams its tooth times over CAN.
 
 The wheel sits on the simulated crank (:class:`~crankpress.acquire.sim.testbed.SimTestBed`):
-tooth positions every ``360 / teeth`` deg, ``missing`` of them left out to form the gap;
-position 0 - the first tooth after the gap - sits at ``first_tooth_deg`` in the
-convention frame. The ECU latches every tooth with its own free-running timer and sends
+tooth positions every ``360 / teeth`` deg, ``missing`` of them left out to form the gap (or
+the layout of ``pattern``, e.g. ``"36-2-1"``); tooth 0 - the first tooth after the
+reference gap - sits at ``first_tooth_deg`` in the convention frame. The ECU latches every
+tooth with its own free-running timer and sends
 the frames of docs/can-frame-layout.md (:mod:`crankpress.acquire.can_frames`).
 
 The tooth times come from the test bed's ground-truth kinematics (1 deg true-angle grid,
@@ -25,6 +27,7 @@ import numpy as np
 
 from crankpress.acquire.can_frames import CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic, pack_fd, pack_status
 from crankpress.recording.blocks import TruthKinematics
+from crankpress.wheel import Wheel
 
 if TYPE_CHECKING:
     from .testbed import SimTestBed
@@ -35,16 +38,29 @@ __all__ = ["ToothWheelConfig", "EcuConfig", "SimEcu", "tooth_times_from_truth",
 
 @dataclass(frozen=True)
 class ToothWheelConfig:
-    """Crank tooth wheel: ``teeth`` positions, ``missing`` left out for the gap."""
+    """Crank tooth wheel: ``teeth`` positions, ``missing`` left out for the gap; or ``pattern``
+    (a :mod:`crankpress.wheel` pattern string such as ``"36-2-1"``), which sets both."""
 
     teeth: int = 60
     missing: int = 2
     #: Convention-frame angle of position 0 (the first tooth after the gap), deg.
     first_tooth_deg: float = 78.0
+    pattern: str = ""
+
+    def __post_init__(self):
+        if self.pattern:
+            w = Wheel.from_pattern(self.pattern)
+            object.__setattr__(self, "teeth", w.positions)
+            object.__setattr__(self, "missing", w.missing)
+
+    @property
+    def wheel(self) -> Wheel:
+        """The wheel (:class:`~crankpress.wheel.Wheel`)."""
+        return Wheel.from_pattern(self.pattern) if self.pattern else Wheel.missing_tooth(self.teeth, self.missing)
 
     def present(self) -> np.ndarray:
         """Positions (0-based) that carry a tooth."""
-        return np.arange(self.teeth - self.missing)
+        return np.asarray(self.wheel.present, np.int64)
 
 
 @dataclass(frozen=True)
@@ -79,7 +95,8 @@ def tooth_times_from_truth(truth_blocks: Iterable[TruthKinematics],
     t_s : ndarray float64 (n,)
         Time of each tooth inside the grid, s after the trigger.
     position : ndarray int64 (n,)
-        Wheel position of each tooth (0 = first after the gap).
+        Tooth number of each tooth (0 = first after the reference gap; on a one-gap wheel its
+        pitch position).
     """
     blocks = [b for b in truth_blocks if isinstance(b, TruthKinematics)]
     theta = np.concatenate([b.theta0_deg + b.step_deg * np.arange(len(b)) for b in blocks])
@@ -88,9 +105,7 @@ def tooth_times_from_truth(truth_blocks: Iterable[TruthKinematics],
     pitch = 360.0 / wheel.teeth
     k0 = math.ceil((theta[0] - wheel.first_tooth_deg) / pitch)
     k1 = math.floor((theta[-1] - wheel.first_tooth_deg) / pitch)
-    k = np.arange(k0, k1 + 1)
-    pos = np.mod(k, wheel.teeth)
-    k = k[pos < wheel.teeth - wheel.missing]
+    k, tooth = _teeth_of(np.arange(k0, k1 + 1), wheel)
     ang = wheel.first_tooth_deg + pitch * k
     i = np.clip(np.searchsorted(theta, ang, side="right") - 1, 0, theta.size - 2)
     h = (theta[i + 1] - theta[i]) * math.pi / 180.0
@@ -98,16 +113,23 @@ def tooth_times_from_truth(truth_blocks: Iterable[TruthKinematics],
     h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
     h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
     ts = h00 * t[i] + h10 * h / om[i] + h01 * t[i + 1] + h11 * h / om[i + 1]
-    return ts, np.mod(k, wheel.teeth).astype(np.int64)
+    return ts, tooth
+
+
+def _teeth_of(k: np.ndarray, wheel: ToothWheelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The pitch counts ``k`` (0 = tooth 0 of revolution 0) that carry a tooth, and their tooth numbers."""
+    number = np.full(wheel.teeth, -1, np.int64)
+    number[wheel.present()] = np.arange(wheel.present().size)
+    tooth = number[np.mod(k, wheel.teeth)]
+    return k[tooth >= 0], tooth[tooth >= 0]
 
 
 def constant_speed_tooth_times(speed_rpm: float, revolutions: int,
                                wheel: ToothWheelConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Tooth times (s) and positions of a wheel at constant speed, from t = 0."""
+    """Tooth times (s) and tooth numbers of a wheel at constant speed, from t = 0."""
     pitch_s = 60.0 / speed_rpm / wheel.teeth
-    k = np.arange(revolutions * wheel.teeth)
-    k = k[np.mod(k, wheel.teeth) < wheel.teeth - wheel.missing]
-    return k * pitch_s, np.mod(k, wheel.teeth).astype(np.int64)
+    k, tooth = _teeth_of(np.arange(revolutions * wheel.teeth), wheel)
+    return k * pitch_s, tooth
 
 
 class SimEcu:
@@ -116,7 +138,8 @@ class SimEcu:
     Parameters
     ----------
     t_s, position : ndarray
-        Tooth times (s) and wheel positions, e.g. from :func:`tooth_times_from_truth`.
+        Tooth times (s) and tooth numbers, e.g. from :func:`tooth_times_from_truth`; the gap
+        flag goes with every tooth after a gap (:attr:`crankpress.wheel.SyncTables.event`).
     wheel, ecu : configs
     layout : FrameLayout
         Identifiers and variant (classic or FD).
@@ -135,7 +158,7 @@ class SimEcu:
         # the device's 32-bit timer; classic frames carry its low 24 bits
         self.ticks = ((np.floor(self.t_s * ecu.timer_hz).astype(np.int64) + start)
                       % (1 << 32)).astype(np.uint64)
-        self.gap = self.position == 0
+        self.gap = self.wheel.wheel.sync_tables.event[self.position].astype(bool)
 
     @classmethod
     def from_testbed(cls, testbed: SimTestBed, **kwargs: Any) -> SimEcu:

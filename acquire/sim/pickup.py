@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from crankpress.recording.blocks import TruthKinematics
+from crankpress.wheel import Wheel
 
 __all__ = ["PickupConfig", "PickupSignal", "pickup_signal", "pickup_from_truth", "ramp_kinematics",
            "adc_codes"]
@@ -49,6 +50,9 @@ class PickupConfig:
     #: Angle of position 0 (the first tooth after the gap), deg.
     first_tooth_deg: float = 78.0
     kind: str = "inductive"
+    #: The wheel as a :mod:`crankpress.wheel` pattern (``"36-2-1"`` ...); sets teeth and missing.
+    #: The tooth beside the gap is the last one before the reference gap.
+    pattern: str = ""
     #: Peak voltage of a full tooth (inductive: at ``reference_rpm``), V.
     amplitude_v: float = 2.0
     reference_rpm: float = 1000.0
@@ -68,14 +72,23 @@ class PickupConfig:
     seed: int = 0
 
     def __post_init__(self):
+        if self.pattern:
+            w = Wheel.from_pattern(self.pattern)
+            object.__setattr__(self, "teeth", w.positions)
+            object.__setattr__(self, "missing", w.missing)
         if self.kind not in ("inductive", "hall"):
             raise ValueError(f"PickupConfig.kind must be 'inductive' or 'hall', not {self.kind!r}")
-        if not (self.teeth >= 8 and 1 <= self.missing <= self.teeth // 4):
+        if not self.pattern and not (self.teeth >= 8 and 1 <= self.missing <= self.teeth // 4):
             raise ValueError(f"PickupConfig needs teeth >= 8 and 1 <= missing <= teeth/4, "
                              f"got {self.teeth}-{self.missing}")
         lo, hi = self.gap_ratio_range
         if not 1.0 < lo <= hi:
             raise ValueError(f"PickupConfig.gap_ratio_range must be 1 < lo <= hi, got {self.gap_ratio_range}")
+
+    @property
+    def wheel(self) -> Wheel:
+        """The wheel (:class:`~crankpress.wheel.Wheel`)."""
+        return Wheel.from_pattern(self.pattern) if self.pattern else Wheel.missing_tooth(self.teeth, self.missing)
 
 
 @dataclass(frozen=True)
@@ -154,15 +167,20 @@ def pickup_from_truth(truth_blocks: Iterable[TruthKinematics], cfg: PickupConfig
 def _tooth_layout(cfg: PickupConfig, k: np.ndarray, gap_ratio: np.ndarray,
                   rev0: int) -> tuple[np.ndarray, np.ndarray]:
     """Angle offset (in pitches) and height of the teeth ``k`` (0 where missing)."""
-    n = cfg.teeth - cfg.missing
+    wheel = cfg.wheel
+    iv = wheel.intervals.astype(np.float64)
     pos = np.mod(k, cfg.teeth)
     rev = np.floor_divide(k, cfg.teeth) - rev0
-    height = np.where(pos < n, 1.0, 0.0)
-    beside = pos == n - 1
+    carries = np.zeros(cfg.teeth, bool)
+    carries[list(wheel.present)] = True
+    height = np.where(carries[pos], 1.0, 0.0)
+    beside = pos == wheel.present[-1]
     height = np.where(beside, cfg.attenuation, height)
     r = gap_ratio[np.clip(rev, 0, gap_ratio.size - 1)]
-    # tooth n-1 moved towards the gap by a pitches: (m + 1 + a) / (1 - a) = r
-    shift = np.where(beside, (r - cfg.missing - 1.0) / (r + 1.0), 0.0)
+    # the last tooth before the reference gap moved towards it by a pitches:
+    # (iv0 + a) / (iv_last - a) = r (on a one-gap wheel (m + 1 + a) / (1 - a) = r)
+    num = (r - cfg.missing - 1.0) if wheel.single_gap else (r * iv[-1] - iv[0])
+    shift = np.where(beside, num / (r + 1.0), 0.0)
     return shift, height
 
 
@@ -224,7 +242,9 @@ def pickup_signal(theta_deg: np.ndarray, t_s: np.ndarray, omega_rad_s: np.ndarra
     # truth: tooth centres inside the record
     k = np.arange(math.ceil((theta[0] - cfg.first_tooth_deg) / pitch),
                   math.floor((theta[-1] - cfg.first_tooth_deg) / pitch) + 1)
-    k = k[np.mod(k, cfg.teeth) < cfg.teeth - cfg.missing]
+    number = np.full(cfg.teeth, -1, np.int64)
+    number[list(cfg.wheel.present)] = np.arange(cfg.wheel.n_teeth)
+    k = k[number[np.mod(k, cfg.teeth)] >= 0]
     shift, _ = _tooth_layout(cfg, k, gap_ratio, rev0)
     deg = cfg.first_tooth_deg + pitch * (k - shift)
     keep = (deg > theta[0]) & (deg < theta[-1])
@@ -232,7 +252,7 @@ def pickup_signal(theta_deg: np.ndarray, t_s: np.ndarray, omega_rad_s: np.ndarra
     tt = _hermite_time(theta, t, om, deg)
     keep = (tt > ts[0]) & (tt < ts[-1])
     return PickupSignal(volts=v, sample_rate_hz=fs, t0_s=float(ts[0]), tooth_t_s=tt[keep],
-                        tooth_deg=deg[keep], position=np.mod(k[keep], cfg.teeth).astype(np.int64),
+                        tooth_deg=deg[keep], position=number[np.mod(k[keep], cfg.teeth)],
                         gap_ratio=gap_ratio)
 
 
