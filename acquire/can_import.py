@@ -133,16 +133,18 @@ class CanLogSource(Source):
         except SourceError:
             return stated  # the import itself reports what is wrong with the log
         guess = detect_wheel(np.concatenate(times)) if times else None
-        status = (Wheel.missing_tooth(dec.teeth, dec.missing)
-                  if dec.teeth and dec.missing and dec.missing <= dec.teeth // 4 else None)
         found = guess.wheel if guess is not None and guess.share >= 0.5 else None
         if found is None:
             return stated
+        status = (dec.teeth, dec.missing) if dec.teeth else None  # the status frame: positions, missing
         for what, w in (("--crank-wheel states", stated), ("the status frame says", status)):
-            if w is not None and w != found and not (w.single_gap and found.single_gap and
-                                                     w.positions == found.positions and
-                                                     abs(w.missing - found.missing) <= 1):
-                raise SourceError(f"{self.path}: {what} {w.name}, the tooth times show {found.name} "
+            if w is None:
+                continue
+            n, m, name = (w.positions, w.missing, w.name) if isinstance(w, Wheel) else (*w, f"{w[0]}-{w[1]}")
+            same = found == w if isinstance(w, Wheel) and not w.single_gap else (
+                n == found.positions and (m == found.missing or (found.single_gap and abs(m - found.missing) <= 1)))
+            if not same:
+                raise SourceError(f"{self.path}: {what} {name}, the tooth times show {found.name} "
                                   f"({guess.describe()}); state --crank-wheel {found.name} or check the log")
         if stated is not None:
             return stated

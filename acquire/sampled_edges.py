@@ -325,7 +325,8 @@ def _modal_window(seq_a, seq_c, k):
 
 def _detect_pattern(t, p, nb, gaps, min_revolutions):
     """A wheel with several gaps per revolution: the spans (pitches) and tooth counts between
-    consecutive gaps repeat with a period of ``k > 1`` gaps."""
+    consecutive gaps repeat with a period of ``k > 1`` gaps (False: they do, over fewer than
+    ``min_revolutions`` revolutions; None: they do not)."""
     ends = gaps + 1  # the first tooth after each gap
     seg_t = np.diff(t[ends])
     pitch = np.array([np.median(nb[a:b]) for a, b in zip(gaps[:-1], gaps[1:])])
@@ -336,7 +337,7 @@ def _detect_pattern(t, p, nb, gaps, min_revolutions):
         return None
     win, share, revs = _modal_window(span, count, k)
     if revs < min_revolutions:
-        return None
+        return False  # several gaps per revolution, but too few revolutions to tell the wheel
     pres, pos = [], 0
     for a, c in win:
         if not 0 < c < a:
@@ -393,9 +394,13 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     if gaps.size < min_revolutions + 1:
         return _detect_extra_tooth(t, p, nb, min_revolutions)
     multi = _detect_pattern(t, p, nb, gaps, min_revolutions)
+    if multi is False:
+        return None
     if multi is not None:
         return multi
     counts = np.diff(gaps)  # edges per revolution (gap to gap)
+    if np.any(counts < 2):  # gaps one tooth apart: not a one-gap wheel (too little of a pattern)
+        return None
     rev_t = t[gaps[1:] + 1] - t[gaps[:-1] + 1]
     vals, freq = np.unique(counts, return_counts=True)
     edges = int(vals[np.argmax(freq)])
