@@ -346,9 +346,9 @@ def _wheel_of(origin, name, t, edges, where=None):
             and abs(guess.missing - stated.missing) <= 1):
         fix = (f"teeth = {guess.teeth} and missing = {guess.missing}" if guess.wheel.single_gap
                else f"wheel = \"{guess.name}\"")
-        raise SourceError(f"{origin}: {where}: stated {stated.name}, the data show {guess.name}: {guess.describe()}. "
-                          f"Set {fix} (or omit the wheel to use the detected one), or check the thresholds "
-                          "and falling")
+        raise SourceError(f"{origin}: {where}: the mapping says {stated.name}, the data show {guess.name}: "
+                          f"{guess.describe()}. Set {fix} (or omit the wheel to use the detected one), or check "
+                          "the thresholds and falling")
     return stated
 
 

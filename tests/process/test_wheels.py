@@ -130,8 +130,8 @@ def test_sampled_signal_wheel_detected_and_speed(tmp_path, pattern, engine):
 def test_stated_wheel_that_the_data_contradict_is_refused(tmp_path):
     sig, _ = _pickup("36-2-1", "3cyl-2400")
     m = tmp_path / "wheel.toml"
-    for stated, shows in (('wheel = "36-2-2-2"', "stated 36-2-2-2, the data show 36-2-1"),
-                          ("teeth = 60\nmissing = 2", "stated 60-2, the data show 36-2-1")):
+    for stated, shows in (('wheel = "36-2-2-2"', "the mapping says 36-2-2-2, the data show 36-2-1"),
+                          ("teeth = 60\nmissing = 2", "the mapping says 60-2, the data show 36-2-1")):
         m.write_text(f'[sampled.crank]\ncolumn = "crank"\nsample_rate_hz = 100000\n{stated}\n')
         with pytest.raises(SourceError, match=shows):
             build_blocks(load_map(m), lambda where, table: (sig.volts, {}, sig.sample_rate_hz))
