@@ -30,6 +30,15 @@ The output is a :class:`~crankpress.process.revolutions.Revolutions` with
 ``mark_ticks[i, p]`` the time of tooth ``p`` (int64 ticks since the first tooth), so the
 encoder path's kinematics stage runs on it unchanged (:func:`tooth_kinematics_init`).
 
+Any wheel (:class:`crankpress.wheel.Wheel`: several gaps, an extra tooth, a list of tooth
+angles; ``ToothBlock.pattern``) goes through the same kernel (:func:`_sync_wheel`) on its
+per-tooth tables (:attr:`~crankpress.wheel.Wheel.sync_tables`): the expected ratio of every
+tooth, which teeth follow a gap (flagged by the device, ratio above the wheel's threshold),
+which lie beside an irregular interval (the wider tolerance), and how tooth 0 is told from
+the other gaps - by its ratio, and with gaps of one size by the teeth since the previous
+gap. A slip resynchronises on the nearest gap of the same size. On a 60-2 wheel the tables
+are the constants above, so the results are those of the one-gap kernel.
+
 Stage contract: ``teeth_step(state, block) -> (state, Revolutions)``, pure; the output
 does not depend on how the tooth stream is split into blocks.
 

@@ -26,6 +26,7 @@ ANNOTATED_MODULES = [
     "crankpress.conventions",
     "crankpress.engine",
     "crankpress.engine_description",
+    "crankpress.wheel",
     "crankpress.cli.demo",
     "crankpress.cli.study",
     "crankpress.cli.study_report",

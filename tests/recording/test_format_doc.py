@@ -42,7 +42,7 @@ def test_doc_lists_the_defaults_of_fields_an_older_file_may_lack():
                 expect[(name, f.name)] = f.default_factory()
     rows = re.findall(r"^\| `(\w+)` \| `(\w+)` \| `([^`]+)` \|$", DOC.read_text(), re.M)
     assert {(m, f): ast.literal_eval(v) for m, f, v in rows} == expect
-    assert len(expect) == 7
+    assert len(expect) == 8
 
 
 def test_doc_indexed_read_figure_names_the_bench():
