@@ -38,6 +38,7 @@ SOURCES = {
     "can-log": "crankpress.acquire.can_import:CanLogSource",
     "tdms": "crankpress.acquire.tdms_import:TdmsSource",
     "csv": "crankpress.acquire.csv_import:CsvSource",
+    "angle": "crankpress.acquire.angle_import:AngleSource",
     "nidaqmx": "crankpress.acquire.nidaqmx_source:NidaqmxSource",
 }
 

@@ -27,10 +27,12 @@ CONVENTION_FRAME = "convention (0 = firing TDC of cylinder 1)"
 TDC_FRAME = "TDC of cylinder 1, firing or gas-exchange (no pressure to tell)"
 #: Source metadata sections a derived recording keeps, by :attr:`PipelineConfig.kind`.
 KEPT_METADATA = {"encoder": ("source", "engine", "sensors", "test_point", "simulator", "seed"),
-                 "teeth": ("source", "engine", "sensors", "test_point")}
-_CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibration"}
-_NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nominal pitch)"}
-_ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json"}
+                 "teeth": ("source", "engine", "sensors", "test_point"),
+                 "angle": ("source", "engine", "sensors", "test_point", "angle_domain")}
+_CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibration", "angle": "angle_axis"}
+_NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nominal pitch)",
+                   "angle": "the export's crank-angle column (no crank signal)"}
+_ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json", "angle": ""}
 
 
 def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -44,7 +46,7 @@ def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
 
 def frame_of(config: PipelineConfig) -> str:
     """The frame of a derived recording's angles (provenance ``frame``)."""
-    if config.kind == "encoder":
+    if config.kind in ("encoder", "angle"):
         return CONVENTION_FRAME
     if config.tdc_offset_deg is None:
         return WHEEL_FRAME

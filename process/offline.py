@@ -75,6 +75,8 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     """
     if info.chain == "encoder":
         return RAW_TOPICS
+    if info.chain == "angle":  # an angle-domain export: its samples only
+        return [ADC_TOPIC]
     teeth = list(info.tooth_topics)
     if len(teeth) > 1:
         raise ValueError(f"{info.name}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")

@@ -13,6 +13,8 @@ AnalogBlock ──────────────────────�
 ToothBlock ─► teeth ─► tooth map ─────┬─► kinematics ─────────────► Kinematics (tooth resolution)
 AnalogBlock ──────────────────────────┴─► pressure ─► cycles ─┬──► CylinderPressure, MergedPressure
                                                               └──► CycleMetrics (+ Marker for skips)
+"angle" (an angle-domain export: pressure on a crank-angle axis, no crank signal):
+AnalogBlock ─► (nodes from the declared axis, :mod:`.angle_domain`) ─► pressure ─► cycles ─► (as above)
 ```
 
 On the tooth path the teeth are the nodes of the crank angle <-> time map (one per
@@ -45,7 +47,8 @@ import numpy as np
 from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
-from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, RecordingInfo
+from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, AngleAxis, RecordingInfo
+from .angle_domain import angle_stream, keep_block
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
@@ -61,7 +64,9 @@ from .tooth_calibration import ToothCalibration
 from .tooth_map import frame_shift_deg, kinematics_step_deg, on_adc_time_base, origin_ticks, tooth_mark_table
 
 #: Values of :attr:`PipelineConfig.kind`.
-KINDS = ("encoder", "teeth")
+KINDS = ("encoder", "teeth", "angle")
+
+
 class PressureChannelError(ValueError):
     """The recording's pressure channels do not fit the engine or the pegging method."""
 
@@ -75,7 +80,9 @@ class PipelineConfig:
     kind : {"encoder", "teeth"}
         ``"encoder"``: counter + ADC blocks -> kinematics, pressure, cycles, metrics;
         ``"teeth"``: tooth + ADC blocks -> kinematics on the tooth pitch grid (6 deg on a
-        60-2 wheel), pressure, cycles, metrics. Blocks of the other kind are ignored.
+        60-2 wheel), pressure, cycles, metrics; ``"angle"``: the ADC blocks of an angle-domain
+        recording on ``angle_axis`` -> pressure, cycles, metrics (no kinematics). Blocks of
+        the other kinds are ignored.
     calibration : EncoderCalibration or ToothCalibration, optional
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
@@ -114,6 +121,9 @@ class PipelineConfig:
     manifold : bool
         Whether the manifold channel ``p_man`` is read (set by :meth:`with_channels`; only
         for ``pegging_method`` "auto" or "manifold").
+    angle_axis : AngleAxis or None
+        The crank-angle axis of an angle-domain recording (``kind = "angle"``): where each
+        sample lies, at which speed (:class:`~crankpress.recording.info.AngleAxis`).
 
     ``pressure`` and ``cycles``, when given, are used as they are; otherwise
     :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
@@ -137,6 +147,7 @@ class PipelineConfig:
     intake_bdc_bar: float = 1.0
     cylinders: tuple | None = None
     manifold: bool = True
+    angle_axis: AngleAxis | None = None
 
     @classmethod
     def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None,
@@ -150,7 +161,8 @@ class PipelineConfig:
         "auto"), the counters' origin, and the pressure channels (:meth:`with_channels`). The
         tooth path processes pressure when the recording has ADC data and leaves the tooth
         beside the gap out of the angle map when the recording's source declares its edge
-        unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`).
+        unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`). The angle path takes the
+        recording's angle axis (:attr:`RecordingInfo.angle_axis`).
 
         Parameters
         ----------
@@ -183,6 +195,8 @@ class PipelineConfig:
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
+        elif kind == "angle":
+            fields.update(angle_axis=info.angle_axis)
         fields.update(overrides)
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:
@@ -246,6 +260,9 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        if (self.kind == "angle") != (self.angle_axis is not None):
+            raise ValueError("PipelineConfig: kind 'angle' and angle_axis go together "
+                             "(the axis of an angle-domain recording)")
         frame_shift_deg(self.tdc_offset_deg)  # a finite angle or None
         if self.pegging_method not in PEGGING_METHODS:
             raise ValueError(f"pegging method must be one of {', '.join(PEGGING_METHODS)}, "
@@ -305,6 +322,7 @@ class PipelineState:
     reported_excluded: int = 0
     teeth: TeethState | None = None
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
+    angle_blocks: tuple = ()  # angle path: the analogue blocks, processed at the end (pipeline_flush)
 
 
 def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
@@ -318,6 +336,8 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     """Fresh state of the whole chain."""
     cfg = config or PipelineConfig()
     pressure = cycles = None
+    if cfg.kind == "angle":  # everything at the end, once the whole axis is there (pipeline_flush)
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, None, None)
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
         if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
@@ -385,6 +405,10 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
     out: list = []
     changes: dict[str, Any] = {}
     item: B.AnalogBlock | AnalogRun | Revolutions
+    if state.config.kind == "angle":
+        if isinstance(block, (B.AnalogBlock, AnalogRun)):
+            state = evolve(state, angle_blocks=state.angle_blocks + (block,))
+        return state, out
     if state.config.kind == "teeth":
         if isinstance(block, B.ToothBlock):
             state, item, grids = _tooth_step(state, block, out)
@@ -463,6 +487,8 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     """End of the record: finish every stage."""
     out: list = []
+    if state.config.kind == "angle":
+        return _angle_flush(state)
     if state.kin is None:  # tooth path without a single ToothBlock
         return state, out
     kin_state, grids = kinematics_flush(state.kin)
@@ -481,6 +507,38 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out
+
+
+def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
+    """The angle path: the recorded cycles (extended periodically, :mod:`.angle_domain`) through
+    pressure -> cycles -> metrics with the phase of the declared axis; the blocks of the
+    firings in the file, on its time axis."""
+    cfg = state.config
+    axis = cfg.angle_axis
+    assert axis is not None  # __post_init__: kind "angle" has its axis
+    if not state.angle_blocks:
+        return state, []
+    block, revs, phase_deg, timebase_hz, shift_s = angle_stream(axis, list(state.angle_blocks))
+    pcfg = cfg.pressure_config()
+    pressure = pressure_init(None, pcfg, timebase_hz)
+    cycles = cycles_init(replace(cfg.cycles_config(), phase_deg=phase_deg), pcfg.fine_step_deg, pcfg.grid_step_deg)
+    state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=())
+    out: list = []
+    for item in (block, revs):
+        assert state.pressure is not None and state.cycles is not None  # set above
+        p_state, p_out = pressure_step(state.pressure, item)
+        state = evolve(state, pressure=p_state)
+        if p_out.fine:
+            c_state, c_out = cycles_step(state.cycles, p_out)
+            state = evolve(state, cycles=c_state)
+            _cycle_outputs(state, c_out, out)
+    assert state.cycles is not None
+    c_state, c_out = cycles_flush(state.cycles)
+    state = evolve(state, cycles=c_state)
+    _cycle_outputs(state, c_out, out)
+    cyl = cfg.cycles_config().indicated
+    kept = (keep_block(b, axis, cfg.firing_tdc_deg, cyl, shift_s) for b in out)
+    return state, [b for b in kept if b is not None]
 
 
 def run(blocks: Iterable[object], config: PipelineConfig | None = None,

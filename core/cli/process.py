@@ -147,7 +147,9 @@ def run_process(args: argparse.Namespace) -> int:
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
     cal: EncoderCalibration | ToothCalibration | None
-    if info.chain == "teeth":
+    if info.chain == "angle":  # an angle-domain export: the angle is the file's column, no calibration
+        cal = None
+    elif info.chain == "teeth":
         from ..process.tooth_calibration import ToothCalibration
 
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None

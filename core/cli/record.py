@@ -307,8 +307,21 @@ def add_import(sub: argparse._SubParsersAction) -> None:
 
 def _import_source(args: argparse.Namespace) -> Source:
     from ..acquire.sources import source_for_file
+    from ..recording.info import RecordingKind
 
     cls = source_for_file(args.file)
+    mapping = getattr(args, "mapping", None)
+    if cls.kind is not RecordingKind.ANGLE_DOMAIN and mapping is not None:
+        from ..acquire.angle_import import AngleSource, is_angle_mapping
+
+        if is_angle_mapping(mapping):  # a text table of pressure per crank angle ([angle] in the mapping)
+            cls = AngleSource
+    if cls.kind is RecordingKind.ANGLE_DOMAIN:  # its speed: the mapping's, else --rpm or the --engine file's
+        from .engine import engine_override
+
+        desc = engine_override(args)
+        rpm = _given(args, "rpm") or (desc.operating_point.get("speed_rpm") if desc is not None else None)
+        return cls.from_options(args.file, mapping=mapping, speed_rpm=rpm)
     return cls.from_options(args.file, **_option_values(cls, args))
 
 

@@ -23,8 +23,8 @@ from ..engine_description import DEFAULT_ORIGIN, EngineDescription, EngineSource
 if TYPE_CHECKING:
     from .reader import Recording
 
-__all__ = ["RecordingKind", "RecordingInfo", "read_info", "analog_channel_names", "CYLINDER_CHANNEL",
-           "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX"]
+__all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
+           "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -46,11 +46,78 @@ class RecordingKind(enum.Enum):
     TOOTH_WHEEL = "tooth_wheel"  #: a production tooth wheel's edge times
     SAMPLED_WHEEL = "sampled_wheel"  #: a tooth-wheel pickup signal sampled by an ADC (its edges found on import)
     CAN_FRAMES = "can_frames"  #: a tooth wheel's times sent by an ECU over CAN
+    ANGLE_DOMAIN = "angle_domain"  #: pressure exported on a crank-angle axis (no crank signal: :class:`AngleAxis`)
 
     @property
     def chain(self) -> str:
-        """The configuration of the processing chain for this kind (``"encoder"`` or ``"teeth"``)."""
+        """The configuration of the processing chain for this kind (``"encoder"``, ``"teeth"`` or ``"angle"``)."""
+        if self is RecordingKind.ANGLE_DOMAIN:
+            return "angle"
         return "encoder" if self is RecordingKind.ENCODER else "teeth"
+
+    @property
+    def has_kinematics(self) -> bool:
+        """Whether its crank signal gives crank speed and acceleration (an angle-domain export has none)."""
+        return self is not RecordingKind.ANGLE_DOMAIN
+
+
+#: Metadata section of an angle-domain recording's axis (:class:`AngleAxis`).
+ANGLE_SECTION = "angle_domain"
+
+
+@dataclass(frozen=True)
+class AngleAxis:
+    """The crank-angle axis of an angle-domain recording (its ``angle_domain`` metadata).
+
+    Its ``/raw/adc`` samples are the file's rows, cycle after cycle: sample ``k * rows_per_cycle
+    + i`` is row ``i`` of cycle ``k``, at convention angle ``first_deg + i * step_deg`` of that
+    cycle (0 = firing TDC of cylinder 1), i.e. ``720 (first_cycle + k) + first_deg + i * step_deg``:
+    the cycles are consecutive. ``rows_per_cycle`` is ``720 / step_deg``, or one more when each
+    cycle gives both ends (the last row is then the next cycle's first angle).
+
+    Attributes
+    ----------
+    first_deg : float
+        Convention angle of each cycle's first row, deg.
+    step_deg : float
+        Angle step, deg.
+    rows_per_cycle : int
+    cycles : int
+    speed_rpm : float
+        The declared speed (the samples' time axis: ``sample_rate_hz = 6 speed_rpm / step_deg``).
+    first_cycle : int
+        Engine cycle number of the first cycle (the file's cycle column, else 0).
+    """
+
+    first_deg: float
+    step_deg: float
+    rows_per_cycle: int
+    cycles: int
+    speed_rpm: float
+    first_cycle: int = 0
+
+    @property
+    def open_rows(self) -> int:
+        """Rows of one cycle without the closing end: 720 / step."""
+        return int(round(720.0 / self.step_deg))
+
+    def to_metadata(self) -> dict:
+        return {"first_deg": self.first_deg, "step_deg": self.step_deg, "rows_per_cycle": self.rows_per_cycle,
+                "cycles": self.cycles, "speed_rpm": self.speed_rpm, "first_cycle": self.first_cycle}
+
+    @classmethod
+    def from_metadata(cls, section: dict, where: str) -> AngleAxis:
+        """From the ``angle_domain`` section (ValueError naming ``where`` when it is incomplete)."""
+        try:
+            axis = cls(float(section["first_deg"]), float(section["step_deg"]), int(section["rows_per_cycle"]),
+                       int(section["cycles"]), float(section["speed_rpm"]), int(section.get("first_cycle", 0)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: metadata angle_domain is incomplete or malformed ({exc!r}); "
+                             "expected first_deg, step_deg, rows_per_cycle, cycles, speed_rpm") from None
+        if not (axis.step_deg > 0 and axis.speed_rpm > 0 and axis.cycles >= 1
+                and axis.rows_per_cycle in (axis.open_rows, axis.open_rows + 1)):
+            raise ValueError(f"{where}: metadata angle_domain {section!r} does not describe 720 deg cycles")
+        return axis
 
 
 #: Sources whose recordings did not declare their kind and wheel yet: the TDMS / CSV importers.
@@ -158,7 +225,7 @@ class RecordingInfo:
 
     @property
     def chain(self) -> str:
-        """The chain's configuration (``"encoder"`` or ``"teeth"``, :attr:`RecordingKind.chain`).
+        """The chain's configuration (``"encoder"``, ``"teeth"`` or ``"angle"``, :attr:`RecordingKind.chain`).
 
         Raises
         ------
@@ -169,6 +236,16 @@ class RecordingInfo:
             raise ValueError(f"{self.name}: no raw encoder topics (/raw/encoder/...) nor tooth topics "
                              "(/raw/teeth/...); is it a raw recording?")
         return self.kind.chain
+
+    @property
+    def angle_axis(self) -> AngleAxis | None:
+        """The crank-angle axis of an angle-domain recording (None for other kinds)."""
+        if self.kind is not RecordingKind.ANGLE_DOMAIN:
+            return None
+        section = self.metadata.get(ANGLE_SECTION)
+        if not isinstance(section, dict):
+            raise ValueError(f"{self.name}: an angle-domain recording without its {ANGLE_SECTION} metadata")
+        return AngleAxis.from_metadata(section, self.name)
 
     @property
     def sampled_wheel(self) -> bool:
@@ -208,7 +285,8 @@ class RecordingInfo:
                                  f"{', '.join(k.value for k in RecordingKind)}") from None
         else:
             kind = legacy_kind
-        if topics and _legacy_declarations(topics, None)[0] is None:  # a file without raw crank topics (e.g. derived)
+        if topics and _legacy_declarations(topics, None)[0] is None and not (
+                kind is RecordingKind.ANGLE_DOMAIN and ADC_TOPIC in topics):  # no raw crank topics (e.g. derived)
             kind = None
         channels = analog_channels if analog_channels is not None else analog_channel_names(metadata)
         engine, note = _recorded_engine(metadata)
