@@ -163,6 +163,11 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
             metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
     if not merged:
         raise ValueError("no processed cycles (no /derived/merged messages): was the recording processed?")
+    src = (metadata or {}).get("source")
+    if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
+        raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
+                                "kinematics (crank speed and acceleration, what a model reconstructs pressure "
+                                "from); its per-cycle figures are in /derived/cycles (crankpress process)")
     first = next(iter(merged.values()))
     step, n = first.step_deg, first.pressure_bar.shape[0]
     n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
@@ -230,6 +235,10 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
+class NoKinematicsError(ValueError):
+    """The processed recording has pressure but no crank kinematics (an angle-domain export)."""
+
+
 def load_cycles(path: str | Path) -> CycleSet:
     """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
     from ..recording.reader import open_recording
@@ -238,5 +247,7 @@ def load_cycles(path: str | Path) -> CycleSet:
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
     try:
         return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
+    except NoKinematicsError as exc:
+        raise NoKinematicsError(f"{path}: {exc}") from None
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}; expected a processed recording (from `crankpress process`)") from None
