@@ -74,8 +74,8 @@ def _export(cp, step_deg, zero_deg):
 def _write_long(path, cycles, theta, p, with_cycle_column=True):
     n_cyl = p.shape[2]
     with open(path, "w") as f:
-        f.write(("cycle," if with_cycle_column else "") + "CA [deg]," + ",".join(f"P{c + 1} [bar]" for c in range(n_cyl))
-                + "\n")
+        head = ",".join(f"P{c + 1} [bar]" for c in range(n_cyl))
+        f.write(("cycle," if with_cycle_column else "") + "CA [deg]," + head + "\n")
         for k, cyc in enumerate(cycles):
             for i, th in enumerate(theta):
                 f.write((f"{cyc}," if with_cycle_column else "") + f"{th:.4f},"
