@@ -172,6 +172,28 @@ def tdms_case(tmp_path, monkeypatch):
     return Case(lambda: cls.from_options(path, mapping=mapping), bad, check)
 
 
+@case("angle")
+def angle_case(tmp_path, monkeypatch):
+    import openpyxl
+
+    cls = source_class("angle")
+    path = tmp_path / "export.xlsx"
+    wb = openpyxl.Workbook()
+    theta = np.arange(-360.0, 360.0, 1.0)
+    wb.active.append(["CA", "P1 c1", "P1 c2"])
+    for th in theta:
+        wb.active.append([float(th), 1.0 + np.exp(-(th / 30) ** 2), 1.1 + np.exp(-(th / 30) ** 2)])
+    wb.save(path)
+    mapping = tmp_path / "angle.toml"
+    mapping.write_text('[angle]\ncolumn = "CA"\nspeed_rpm = 1200\n[angle.channels.p_cyl1]\ncolumns = "P1 c*"\n')
+
+    def check(blocks):
+        assert [len(b) for b in blocks] == [720, 720] and blocks[1].codes[0, 0] == pytest.approx(1.1)
+
+    return Case(lambda: cls.from_options(path, mapping=mapping), bad_files(tmp_path, cls, ".xlsx", mapping=mapping),
+                check)
+
+
 @case("csv")
 def csv_case(tmp_path, monkeypatch):
     from helpers.teeth import FS, tooth_signal
@@ -319,7 +341,7 @@ def check_contract(cls, c: Case, tmp_path) -> list:
 
 
 def test_the_registry_is_the_built_ins():
-    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "csv", "nidaqmx"]
+    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "csv", "angle", "nidaqmx"]
     assert set(SOURCES) <= set(REGISTERED)
 
 
