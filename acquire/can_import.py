@@ -19,7 +19,7 @@ from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
-from .can_stream import ToothStreamDecoder
+from .can_stream import ToothStreamDecoder, tooth_times_s, wheel_contradiction
 from .sampled_edges import detect_wheel
 from .sources import Option, Source, SourceError
 
@@ -67,13 +67,6 @@ def read_can_log(path: str | Path) -> Iterator[can.Message]:
             yield msg
 
 
-def _tooth_times(block: ToothBlock) -> np.ndarray:
-    """Tooth times of a block, s on the decoder's unwrapped time axis."""
-    ticks = block.ticks.astype(np.int64)
-    d = np.diff(ticks) % (1 << block.bits)
-    return block.time_s + np.concatenate([[0], np.cumsum(d)]) / block.timer_hz
-
-
 class CanLogSource(Source):
     """A CAN log file as a source (``crankpress import LOG.blf -o OUT.mcap``).
 
@@ -102,8 +95,6 @@ class CanLogSource(Source):
     options = (
         Option("--bus-channel", str, "bus name for the raw CAN topic /raw/can/<name> (default can0)", "can0"),
         *STREAM_OPTIONS,
-        Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
-                                     "the tooth times)"),
     )
     metadata_sections = ("can",)
 
@@ -128,8 +119,8 @@ class CanLogSource(Source):
         times = []
         try:
             for msg in read_can_log(self.path):
-                times += [_tooth_times(b) for b in dec.feed_message(msg) if isinstance(b, ToothBlock)]
-            times += [_tooth_times(b) for b in dec.finish() if isinstance(b, ToothBlock)]
+                times += [tooth_times_s(b) for b in dec.feed_message(msg) if isinstance(b, ToothBlock)]
+            times += [tooth_times_s(b) for b in dec.finish() if isinstance(b, ToothBlock)]
         except SourceError:
             return stated  # the import itself reports what is wrong with the log
         guess = detect_wheel(np.concatenate(times)) if times else None
@@ -137,15 +128,10 @@ class CanLogSource(Source):
         if found is None:
             return stated
         status = (dec.teeth, dec.missing) if dec.teeth else None  # the status frame: positions, missing
-        for what, w in (("--crank-wheel states", stated), ("the status frame says", status)):
-            if w is None:
-                continue
-            n, m, name = (w.positions, w.missing, w.name) if isinstance(w, Wheel) else (*w, f"{w[0]}-{w[1]}")
-            same = found == w if isinstance(w, Wheel) and not w.single_gap else (
-                n == found.positions and (m == found.missing or (found.single_gap and abs(m - found.missing) <= 1)))
-            if not same:
-                raise SourceError(f"{self.path}: {what} {name}, the tooth times show {found.name} "
-                                  f"({guess.describe()}); state --crank-wheel {found.name} or check the log")
+        bad = wheel_contradiction(found, stated, status)
+        if bad is not None:
+            raise SourceError(f"{self.path}: {bad[0]} {bad[1]}, the tooth times show {found.name} "
+                              f"({guess.describe()}); state --crank-wheel {found.name} or check the log")
         if stated is not None:
             return stated
         return None if found.single_gap else found  # one gap: the status frame's teeth / missing, as always

@@ -4,7 +4,9 @@
 kvaser, ... wherever python-can has the hardware; ``virtual`` in the tests). Frames of
 the tooth stream (docs/can-frame-layout.md) are decoded by
 :class:`~crankpress.acquire.can_stream.ToothStreamDecoder`; the raw frames are recorded
-beside the tooth times, and every fault becomes a ``Marker`` on ``/events``.
+beside the tooth times, and every fault becomes a ``Marker`` on ``/events``. The crank
+wheel (``--crank-wheel``, or detected) is checked against the tooth times of the first
+revolutions (:class:`~crankpress.acquire.can_stream.WheelCheck`) before anything is recorded.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from collections.abc import Iterator
 from typing import Any
 
 from ..recording.info import RecordingKind
+from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
-from .can_stream import ToothStreamDecoder
+from .can_stream import CHECK_REVOLUTIONS, ToothStreamDecoder, WheelCheck
 from .sources import Option, Source, SourceError
 
 __all__ = ["CanToothSource", "STREAM_OPTIONS", "layout_from_args"]
@@ -37,6 +40,8 @@ STREAM_OPTIONS = (
     Option("--fd", bool, "CAN FD variant of the layout (64-byte tooth frames)", False),
     Option("--timer-hz", float, "device timer frequency, Hz (default: from the status frame)"),
     Option("--wheel", str, f"wheel name in the recording (default {FrameLayout.channel})", FrameLayout.channel),
+    Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
+                                 "the tooth times)"),
 )
 
 
@@ -69,6 +74,13 @@ class CanToothSource(Source):
         Stop when no frame of the stream arrived for this long (once started).
     start_timeout_s : float
         Give up when the first frame takes longer than this.
+    crank_wheel : str or Wheel, optional
+        The crank wheel (a pattern such as ``"36-2-1"``, crankpress.wheel). Either way the
+        first :data:`~crankpress.acquire.can_stream.CHECK_REVOLUTIONS` revolutions of tooth
+        times are held back and the wheel detected from them: a stated wheel, or the status
+        frame's teeth / missing, that they contradict stops the recording (a
+        :class:`SourceError` naming both); with no wheel stated, a wheel with several gaps
+        is taken from the times.
     bus_kwargs : dict, optional
         Extra arguments for ``can.Bus``.
     """
@@ -91,14 +103,19 @@ class CanToothSource(Source):
                  bitrate: int | None = None, data_bitrate: int | None = None,
                  timer_hz: float | None = None, duration_s: float | None = None,
                  idle_timeout_s: float = 2.0, start_timeout_s: float = 10.0,
-                 bus_kwargs: dict | None = None, decoder_kwargs: dict | None = None) -> None:
+                 bus_kwargs: dict | None = None, decoder_kwargs: dict | None = None,
+                 crank_wheel: str | Wheel | None = None) -> None:
         self.interface, self.channel = str(interface), str(channel)
         self.layout = layout or FrameLayout()
         self.timer_hz = timer_hz
         self.duration_s = duration_s
         self.idle_timeout_s, self.start_timeout_s = idle_timeout_s, start_timeout_s
+        try:
+            self.crank_wheel = parse_wheel(crank_wheel) if crank_wheel else None
+        except WheelError as exc:
+            raise SourceError(f"--crank-wheel: {exc}") from None
         self.decoder = ToothStreamDecoder(self.layout, bus_channel=self.channel,
-                                          timer_hz=timer_hz, **(decoder_kwargs or {}))
+                                          timer_hz=timer_hz, wheel=self.crank_wheel, **(decoder_kwargs or {}))
         self._stop = threading.Event()
         self._bitrates = {"bitrate": bitrate, "data_bitrate": data_bitrate}
         kwargs = dict(bus_kwargs or {})
@@ -132,13 +149,13 @@ class CanToothSource(Source):
                      data_bitrate: int | None = None, duration: float | None = None, idle_timeout: float = 2.0,
                      tooth_id: int = FrameLayout.tooth_id, status_id: int = FrameLayout.status_id,
                      extended_id: bool = False, fd: bool = False, timer_hz: float | None = None,
-                     wheel: str = FrameLayout.channel) -> CanToothSource:
+                     wheel: str = FrameLayout.channel, crank_wheel: str | None = None) -> CanToothSource:
         """The source from its :attr:`options` (``--interface`` and ``--channel`` are required)."""
         if not interface or channel is None:
             raise SourceError("--source can needs --interface NAME and --channel CH")
         layout = FrameLayout(tooth_id=tooth_id, status_id=status_id, extended=extended_id, fd=fd, channel=wheel)
         return cls(interface, channel, layout=layout, bitrate=bitrate, data_bitrate=data_bitrate,
-                   timer_hz=timer_hz, duration_s=duration, idle_timeout_s=idle_timeout)
+                   timer_hz=timer_hz, duration_s=duration, idle_timeout_s=idle_timeout, crank_wheel=crank_wheel)
 
     @classmethod
     def recording_stem(cls, *, channel: str | None = None, **options: Any) -> str:
@@ -151,8 +168,10 @@ class CanToothSource(Source):
                     "document": "docs/can-frame-layout.md"},
             "sensors": {"tooth_wheel": {"channel": self.layout.channel,
                                         "timer_hz": self.timer_hz,
-                                        "note": "teeth, missing and timer_hz of each "
-                                                "ToothBlock come from the status frames"}},
+                                        "crank_wheel": self.crank_wheel.name if self.crank_wheel else "detected",
+                                        "note": "teeth, missing and timer_hz of each ToothBlock come from the "
+                                                "status frames, the pattern from --crank-wheel or the tooth "
+                                                f"times of the first {CHECK_REVOLUTIONS} revolutions"}},
         }
 
     def stop(self) -> None:
@@ -161,6 +180,7 @@ class CanToothSource(Source):
 
     def blocks(self) -> Iterator:
         dec = self.decoder
+        check = WheelCheck(dec, self.crank_wheel, f"{self.interface}:{self.channel}")
         started = time.monotonic()
         last = None
         try:
@@ -177,12 +197,12 @@ class CanToothSource(Source):
                         break
                     continue
                 last = now
-                yield from dec.feed_message(msg)
+                yield from check.feed(dec.feed_message(msg))
                 if self.duration_s is not None and dec._now_s() >= self.duration_s:
                     break
         except KeyboardInterrupt:  # finish the recording cleanly
             pass
-        yield from dec.finish()
+        yield from check.finish(dec.finish())
 
     def close(self) -> None:
         bus, self.bus = getattr(self, "bus", None), None

@@ -19,6 +19,7 @@ path and a log import of the same frames give the same blocks.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numba
@@ -27,12 +28,20 @@ import numpy as np
 from ..recording.blocks import CanFrameBlock, Marker, ToothBlock
 from ..wheel import Wheel
 from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
+from .sampled_edges import WheelGuess, detect_wheel
 from .sources import SourceError
 
 if TYPE_CHECKING:
     import can
 
-__all__ = ["ToothStreamDecoder", "FAULT_KINDS"]
+__all__ = ["ToothStreamDecoder", "FAULT_KINDS", "WheelCheck", "tooth_times_s", "wheel_contradiction",
+           "CHECK_REVOLUTIONS"]
+
+#: Revolutions of tooth times a live stream shows before its wheel is taken as known
+#: (:class:`WheelCheck`); until then its blocks are held back.
+CHECK_REVOLUTIONS = 5
+#: A live stream whose wheel is still unclear after this many teeth is recorded as it is.
+CHECK_MAX_TEETH = 4096
 
 #: Marker kinds written by the decoder.
 FAULT_KINDS = ("lost_frames", "duplicate_frames", "out_of_order_frames", "late_frames",
@@ -346,4 +355,144 @@ class ToothStreamDecoder:
 
     def _take(self) -> list:
         out, self._out = self._out, []
+        return out
+
+
+def tooth_times_s(block: ToothBlock) -> np.ndarray:
+    """Tooth times of a block, s on the decoder's unwrapped time axis."""
+    ticks = block.ticks.astype(np.int64)
+    d = np.diff(ticks) % (1 << block.bits)
+    return block.time_s + np.concatenate([[0], np.cumsum(d)]) / block.timer_hz
+
+
+def wheel_contradiction(found: Wheel, stated: Wheel | None,
+                        status: tuple[int, int] | None) -> tuple[str, str] | None:
+    """The first statement of the wheel that the detected wheel ``found`` contradicts, as
+    ``(who, name)`` (``("--crank-wheel states", "36-1")``), or None.
+
+    ``stated``: the wheel given by the user; ``status``: the status frame's ``(teeth,
+    missing)``, which describes only the pitch positions and the missing ones. A one-gap
+    statement agrees when the positions agree and the missing teeth agree, or differ by
+    one on a one-gap wheel (a tooth beside the gap lost or split); a wheel with several
+    gaps must be the same layout.
+    """
+    for who, w in (("--crank-wheel states", stated), ("the status frame says", status)):
+        if w is None:
+            continue
+        n, m, name = (w.positions, w.missing, w.name) if isinstance(w, Wheel) else (*w, f"{w[0]}-{w[1]}")
+        same = found == w if isinstance(w, Wheel) and not w.single_gap else (
+            n == found.positions and (m == found.missing or (found.single_gap and abs(m - found.missing) <= 1)))
+        if not same:
+            return who, name
+    return None
+
+
+class WheelCheck:
+    """Holds a live tooth stream's blocks until its tooth times show the crank wheel.
+
+    The wheel is detected (:func:`crankpress.acquire.sampled_edges.detect_wheel`) once the
+    held teeth span :data:`CHECK_REVOLUTIONS` revolutions; a stated wheel, or the status
+    frame's teeth / missing, that the times contradict raises a :class:`SourceError`
+    naming both (nothing of the stream has been put out yet). With no wheel stated, a
+    wheel with several gaps (which the status frame cannot describe) is taken from the
+    times: the held :class:`ToothBlock` s and every later one carry its pattern. A stream
+    whose wheel is still unclear after :data:`CHECK_MAX_TEETH` teeth, or that ends first,
+    is put out as it is, with an ``/events`` Marker ``wheel_not_checked``.
+
+    Parameters
+    ----------
+    decoder : ToothStreamDecoder
+        The stream's decoder (its ``pattern`` / ``teeth`` / ``missing`` are set when a
+        wheel is detected).
+    stated : Wheel, optional
+        The wheel the user stated.
+    where : str
+        Names the stream in messages (``"virtual:vcan0"``).
+    """
+
+    def __init__(self, decoder: ToothStreamDecoder, stated: Wheel | None, where: str,
+                 revolutions: int = CHECK_REVOLUTIONS, max_teeth: int = CHECK_MAX_TEETH) -> None:
+        self.decoder, self.stated, self.where = decoder, stated, where
+        self.revolutions, self.max_teeth = int(revolutions), int(max_teeth)
+        self.done = False
+        self.guess: WheelGuess | None = None
+        self._held: list = []
+        self._runs: list[list] = []  # [next sequence number, [tooth times, s]] per contiguous run
+        self._n = 0
+
+    def feed(self, blocks: list) -> list:
+        """Blocks of the decoder in; the blocks that may be put out now."""
+        if self.done:
+            return blocks
+        self._held += blocks
+        if self._add_teeth(blocks):
+            guess = self._detect()
+            if guess is not None:
+                return self._decide(guess)
+            if self._n >= self.max_teeth:
+                return self._unchecked()
+        return []
+
+    def finish(self, blocks: list) -> list:
+        """The decoder's last blocks in (end of stream); everything still held out."""
+        if self.done:
+            return blocks
+        self._held += blocks
+        self._add_teeth(blocks)
+        guess = self._detect()
+        return self._decide(guess) if guess is not None else self._unchecked()
+
+    def _add_teeth(self, blocks) -> bool:
+        """Add the tooth times of ``blocks`` to their contiguous run (lost teeth start a new one)."""
+        added = False
+        for b in blocks:
+            if not isinstance(b, ToothBlock) or len(b) == 0:
+                continue
+            if not self._runs or self._runs[-1][0] != b.first_tooth:
+                self._runs.append([b.first_tooth, []])
+            run = self._runs[-1]
+            run[0] = b.first_tooth + len(b)
+            run[1].append(tooth_times_s(b))
+            self._n += len(b)
+            added = True
+        return added
+
+    def _detect(self) -> WheelGuess | None:
+        """The wheel the longest contiguous run of teeth shows clearly, else None."""
+        if not self._runs:
+            return None
+        times = max((np.concatenate(r[1]) for r in self._runs), key=len)
+        guess = detect_wheel(times, min_revolutions=self.revolutions)
+        if guess is None or guess.wheel is None or guess.share < 0.9:
+            return None
+        return guess
+
+    def _decide(self, guess: WheelGuess) -> list:
+        found = guess.wheel
+        assert found is not None
+        dec = self.decoder
+        # a stated wheel set the decoder's teeth / missing (a status frame that disagrees is
+        # marked status_mismatch); otherwise they are the status frame's
+        status = (dec.teeth, dec.missing) if dec.teeth and self.stated is None else None
+        bad = wheel_contradiction(found, self.stated, status)
+        if bad is not None:
+            raise SourceError(
+                f"{self.where}: {bad[0]} {bad[1]}, the tooth times show {found.name} ({guess.describe()}); "
+                f"state --crank-wheel {found.name} or check the sensor and the device's wheel setting")
+        self.guess, self.done = guess, True
+        if self.stated is None and not found.single_gap:
+            dec.pattern, dec.teeth, dec.missing = found.name, found.positions, found.missing
+            self._held = [replace(b, pattern=found.name, teeth=found.positions, missing=found.missing)
+                          if isinstance(b, ToothBlock) else b for b in self._held]
+        out, self._held, self._runs = self._held, [], []
+        return out
+
+    def _unchecked(self) -> list:
+        self.done = True
+        out, self._held, self._runs = self._held, [], []
+        what = self.stated.name if self.stated is not None else "the status frame's"
+        t = min((b.time_s for b in out if isinstance(b, ToothBlock)), default=0.0)
+        out.append(Marker(t, "wheel_not_checked",
+                          f"{self._n} teeth did not show the crank wheel over {self.revolutions} revolutions; "
+                          f"recorded as {what} wheel, unchecked", f"/raw/teeth/{self.decoder.layout.channel}", {}))
         return out

@@ -25,12 +25,14 @@ Ways to state a wheel (:func:`parse_wheel`):
 * a pattern string (:meth:`Wheel.from_pattern`):
 
   - ``"60-2"``, ``"36-1"``: one gap;
-  - ``"36-2-2-2"`` (alias ``"36-2-2-2 H4"``): 13 teeth, gap of 2, 16 teeth, gap of 2, 1 tooth,
-    gap of 2 (30 teeth); ``"36-2-2-2 H6"``: 19 / 10 / 1 teeth between the gaps;
-  - ``"36-2-1"`` (Mitsubishi 4B11) and any other ``"N-a-b..."``: gaps of ``a``, ``b`` ...
-    missing teeth whose first missing positions are spaced evenly, ``N / k`` pitches
-    apart (rounded down): on a 36-2-1, 16 teeth after the gap of 2, the gap of 1
-    half a revolution after the gap of 2, then 17 teeth (33 teeth);
+  - ``"36-2-2-2"`` (alias ``"36-2-2-2 H4"``, Subaru four-cylinder): in the order the teeth
+    pass the sensor, 16 teeth, gap of 2, 1 tooth, gap of 2, 13 teeth, gap of 2 (30 teeth);
+    ``"36-2-2-2 H6"`` (Subaru six-cylinder): 10 / 1 / 19 teeth between the gaps;
+  - ``"36-2-1"`` (Mitsubishi 4B11): 17 teeth after the gap of 2, the gap of 1, 16 teeth,
+    the gap of 2 (33 teeth); the layouts of :data:`NAMED_LAYOUTS` are those of the
+    open-source engine controllers' decoders (docs/importing.md names them);
+  - any other ``"N-a-b..."``: gaps of ``a``, ``b`` ... missing teeth whose first missing
+    positions are spaced evenly, ``N / k`` pitches apart (rounded down);
   - ``"12+1"``: 12 teeth plus one extra sync tooth halfway between two of them (24
     half-pitch positions, 13 teeth);
   - an explicit map, one character per pitch position: ``x`` a tooth, ``.`` none, e.g.
@@ -64,9 +66,10 @@ ANGLE_TOLERANCE_DEG = 0.01
 #: synchronisation looks for); smaller ones are checked as ordinary teeth.
 EVENT_RATIO = 1.5
 
-#: Layouts known by name: runs of teeth and the gaps after them, from the reference gap on
-#: (``(teeth, missing), ...``).
+#: Layouts known by name: runs of teeth and the gaps after them, from the reference gap on,
+#: in the order the teeth pass the sensor (``(teeth, missing), ...``).
 NAMED_LAYOUTS: dict[str, tuple[tuple[int, int], ...]] = {
+    "36-2-1": ((17, 1), (16, 2)),  # Mitsubishi 4B11: 17 teeth after the gap of 2, then 16 after the gap of 1
     "36-2-2-2": ((16, 2), (1, 2), (13, 2)),  # H4: 13 / 16 / 1 teeth between gaps of 2
     "36-2-2-2 H6": ((10, 2), (1, 2), (19, 2)),  # H6: 19 / 10 / 1
 }

@@ -4,17 +4,21 @@ import can
 import numpy as np
 import pytest
 from helpers.can_logs import CLASSIC, FD, ecu, fault_totals, of, teeth_of
+from helpers.wheels import ripple_truth, truth_blocks, truth_rpm
 
 from crankpress.acquire.can_source import CanToothSource
 from crankpress.acquire.can_stream import ToothStreamDecoder
 from crankpress.acquire.capture import record
-from crankpress.acquire.sim.ecu import inject_faults
-from crankpress.recording.blocks import CanFrameBlock, ToothBlock
+from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, inject_faults, tooth_times_from_truth
+from crankpress.acquire.sources import SourceError
+from crankpress.process.teeth import teeth_init, teeth_step
+from crankpress.recording.blocks import CanFrameBlock, Marker, ToothBlock
 from crankpress.recording.reader import open_recording
+from crankpress.wheel import Wheel
 
 
-def _live(frames, layout, channel, tmp_path):
-    src = CanToothSource("virtual", channel, layout=layout, idle_timeout_s=0.3)
+def _live(frames, layout, channel, tmp_path, **kwargs):
+    src = CanToothSource("virtual", channel, layout=layout, idle_timeout_s=0.3, **kwargs)
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
         for m in frames:
@@ -115,3 +119,57 @@ def test_cannot_open_unknown_interface():
 
     with pytest.raises(SourceError, match="cannot open CAN interface 'nosuchbus'"):
         CanToothSource("nosuchbus", "x")
+
+
+# ---- the crank wheel of a live stream ------------------------------------------------------
+def _wheel_ecu(pattern, revs=14):
+    """A three-cylinder at 2400 rpm (1.5th-order ripple of 2 %) on ``pattern``, as the ECU sends it."""
+    theta, t, w = ripple_truth(1.5, 2400.0, 0.02, revs=revs)
+    cfg = ToothWheelConfig(pattern=pattern, first_tooth_deg=47.0)
+    return SimEcu(*tooth_times_from_truth(truth_blocks(theta, t, w), cfg), wheel=cfg), (theta, t)
+
+
+@pytest.mark.parametrize("stated", [None, "36-2-1"], ids=["detected", "stated"])
+def test_live_multi_gap_wheel_recorded_with_its_pattern(tmp_path, stated):
+    e, (theta, t) = _wheel_ecu("36-2-1")
+    rec, dec, _ = _live(e.frames(), CLASSIC, f"w3621-{stated}", tmp_path, crank_wheel=stated)
+    blocks = _blocks(rec)
+    tbs = of(blocks, ToothBlock)
+    assert {b.pattern for b in tbs} == {"36-2-1"} and tbs[0].wheel == Wheel.from_pattern("36-2-1")
+    assert sum(len(b) for b in tbs) == e.t_s.size  # the blocks held for the check are all recorded
+    assert not [m for m in of(blocks, Marker) if m.kind in ("wheel_not_checked", "status_mismatch")]
+    st, outs = teeth_init(wheel=tbs[0].wheel), []
+    for b in tbs:
+        st, r = teeth_step(st, b)
+        outs.append(r)
+    valid = np.concatenate([r.valid for r in outs])
+    start = np.concatenate([r.start_ticks for r in outs])[valid] / tbs[0].timer_hz + e.t_s[0]
+    end = np.concatenate([r.end_ticks for r in outs])[valid] / tbs[0].timer_hz + e.t_s[0]
+    rpm = 60.0 * valid.sum() / float(np.sum(end - start))
+    assert valid.mean() >= 0.95 and valid.sum() >= 11
+    assert abs(rpm / truth_rpm(theta, t, start, end) - 1.0) < 5e-4
+
+
+@pytest.mark.parametrize("stated, shows", [("36-1", "36-2-1"), ("36-2-2-2", "36-2-1"), ("60-2", "36-2-1")])
+def test_live_stream_contradicting_the_stated_wheel_is_refused(tmp_path, stated, shows):
+    e, _ = _wheel_ecu("36-2-1")
+    out = tmp_path / "refused.mcap"
+    with pytest.raises(SourceError, match=f"virtual:refuse-{stated}: --crank-wheel states {stated}, the tooth "
+                                          f"times show {shows} .*state --crank-wheel {shows}"):
+        _live(e.frames(), CLASSIC, f"refuse-{stated}", tmp_path, crank_wheel=stated)
+    assert not out.exists() and not list(tmp_path.glob("*.mcap"))
+
+
+def test_live_wheel_unchecked_on_a_short_stream(tmp_path):
+    """Two revolutions cannot show the wheel: recorded as stated, with a marker saying so."""
+    e, _ = _wheel_ecu("36-2-1", revs=2)
+    rec, _, _ = _live(e.frames(), CLASSIC, "short", tmp_path, crank_wheel="36-1")
+    blocks = _blocks(rec)
+    marks = [m for m in of(blocks, Marker) if m.kind == "wheel_not_checked"]
+    assert len(marks) == 1 and "recorded as 36-1 wheel, unchecked" in marks[0].detail
+    assert sum(len(b) for b in of(blocks, ToothBlock)) == e.t_s.size
+
+
+def test_live_bad_wheel_pattern_is_one_clear_error():
+    with pytest.raises(SourceError, match="--crank-wheel: .*symmetric"):
+        CanToothSource("virtual", "badwheel", crank_wheel="36-2-2")

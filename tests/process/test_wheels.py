@@ -15,6 +15,7 @@ import can
 import numpy as np
 import pytest
 from helpers.teeth import TIMER_HZ
+from helpers.wheels import ripple_truth, truth_blocks, truth_rpm
 
 from crankpress.acquire.can_import import CanLogSource
 from crankpress.acquire.import_map import build_blocks, load_map
@@ -23,31 +24,12 @@ from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, tooth_times_fro
 from crankpress.acquire.sim.pickup import PickupConfig, pickup_signal
 from crankpress.acquire.sources import SourceError
 from crankpress.process.teeth import _sync_wheel, teeth_init, teeth_step
-from crankpress.recording.blocks import ToothBlock, TruthKinematics
+from crankpress.recording.blocks import ToothBlock
 from crankpress.wheel import Wheel, WheelError
 
 WHEELS = ["36-2-1", "36-2-2-2", "36-2-2-2 H6", "36-1", "12+1"]
 #: (cylinders' firing order of the ripple, mean speed rpm, ripple amplitude as a fraction)
 ENGINES = {"3cyl-2400": (1.5, 2400.0, 0.02), "6cyl-900": (3.0, 900.0, 0.01)}
-
-
-def ripple_truth(order, rpm, amp, revs=14, theta0_deg=-3.0):
-    """Kinematics on a 1 deg grid with ``omega = w0 (1 + amp sin(order theta))`` (closed-form
-    time by integrating 1/omega on a fine grid)."""
-    fine = theta0_deg + np.arange(0.0, 360.0 * revs + 2.0, 0.01)
-    w = np.radians(rpm * 6.0) * (1.0 + amp * np.sin(np.radians(order * fine)))
-    t = np.concatenate([[0.0], np.cumsum(0.5 * (1 / w[1:] + 1 / w[:-1]) * np.radians(0.01))])
-    return fine[::100], t[::100], w[::100]
-
-
-def truth_blocks(theta, t, w):
-    return [TruthKinematics(float(theta[0]), 1.0, t, w, np.zeros_like(w), float(t[0]))]
-
-
-def truth_rpm(theta, t, starts_s, ends_s):
-    """Mean speed over the revolutions [start, end) of the truth, rpm (360 deg per revolution)."""
-    th = np.interp(starts_s, t, theta)
-    return 60.0 * starts_s.size / float(np.sum(np.interp(th + 360.0, theta, t) - starts_s))
 
 
 def revolutions(blocks):
@@ -76,7 +58,7 @@ def test_patterns_and_tooth_zero():
     h6 = Wheel.from_pattern("36-2-2-2 H6")
     assert sorted(np.diff(np.flatnonzero(np.concatenate([h6.intervals > 1, [True]]))).tolist()) == [1, 10, 19]
     m = Wheel.from_pattern("36-2-1")
-    assert m.n_teeth == 33 and m.gaps == ((0, 2), (16, 1))  # 16 teeth, gap of 1, 17 teeth, gap of 2
+    assert m.n_teeth == 33 and m.gaps == ((0, 2), (17, 1))  # 17 teeth, gap of 1, 16 teeth, gap of 2 (4B11)
     assert Wheel.from_pattern("60-2") == Wheel.missing_tooth(60, 2) and Wheel.missing_tooth(60, 2).single_gap
     plus = Wheel.from_pattern("12+1")
     assert (plus.n_teeth, plus.positions) == (13, 24)
