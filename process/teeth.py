@@ -22,7 +22,7 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
 * resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
   missed or added an edge): the revolutions around the slip are flagged.
 * tolerates real wheels beside the gap: the ratios at the last tooth before the gap, at
-  tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (5/3) from nominal, and a revolution
+  tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (1.8) from nominal, and a revolution
   whose gap comes one edge early, one pitch longer, with no other fault, is kept without
   its last tooth (an attenuated tooth that gave no edge; ``mark_ticks`` holds -1 there).
 
@@ -79,10 +79,13 @@ def gap_ratio(missing: int) -> float:
     return 1.0 + 0.5 * missing
 #: An interval ratio further than this factor from its expected value is a glitch.
 GLITCH_RATIO = 1.5
-#: Beside the gap (the last tooth before it, tooth 0 and tooth 1) the teeth of real wheels
-#: are machined or magnetised differently: their ratios may lie this factor from nominal
-#: (a 60-2 gap ratio of 1.8-5 instead of 3).
-GAP_TOLERANCE = 5.0 / 3.0
+#: Beside a gap (the tooth before it, the two after it) the teeth of real wheels are machined
+#: or magnetised differently: their ratios may lie this factor from nominal. A pickup's tooth
+#: before the gap moves from revolution to revolution (60-2 gap ratios of 2.5-5 instead of 3),
+#: and a few-cylinder engine's speed ripple adds its own few per cent (a 36-2-1 wheel on a
+#: three-cylinder at 2400 rpm with a 2 % ripple: 5.04 where the tooth alone gives 5.0), so
+#: the tolerance reaches 3 x 1.8 = 5.4.
+GAP_TOLERANCE = 1.8
 
 # fault codes of a revolution (the first fault found is reported)
 OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
@@ -380,6 +383,7 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2,
                 "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
                 "thresholds or auto_hysteresis), or the wheel is not " + wheel_name)
     if code == GLITCH:
+        x = x / float(tables.ratio[p % w.n_teeth])  # the ratio relative to its expected value
         if tables.wide[p % w.n_teeth]:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
                     f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "

@@ -23,7 +23,8 @@ from crankpress.acquire.sampled_edges import detect_wheel
 from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, tooth_times_from_truth
 from crankpress.acquire.sim.pickup import PickupConfig, pickup_signal
 from crankpress.acquire.sources import SourceError
-from crankpress.process.teeth import _sync_wheel, teeth_init, teeth_step
+from crankpress.process.kinematics import kinematics_flush, kinematics_step
+from crankpress.process.teeth import GLITCH, _sync_wheel, teeth_init, teeth_reason, teeth_step, tooth_kinematics_init
 from crankpress.recording.blocks import ToothBlock
 from crankpress.wheel import Wheel, WheelError
 
@@ -120,6 +121,75 @@ def test_stated_wheel_that_the_data_contradict_is_refused(tmp_path):
     m.write_text('[sampled.crank]\ncolumn = "crank"\nsample_rate_hz = 100000\nwheel = "36-2-2"\n')
     with pytest.raises(SourceError, match="symmetric"):
         load_map(m)
+
+
+# ---- real-pickup imperfections on wheels with several gaps -------------------------------
+def _real_pickup(tmp_path, pattern, engine, *, attenuation=0.45, noise_v=0.01, seed=5, stated=False):
+    """An inductive pickup with the tooth before the reference gap attenuated and moving (gap
+    ratios 2.5-5), offset, noise and drift, imported with no thresholds (and no wheel, unless
+    ``stated``); returns the signal, the tooth blocks and the truth."""
+    order, rpm, amp = ENGINES[engine]
+    theta, t, w = ripple_truth(order, rpm, amp, revs=30)
+    cfg = PickupConfig(pattern=pattern, first_tooth_deg=47.0, attenuation=attenuation, gap_ratio_range=(2.5, 5.0),
+                       offset_v=0.3, noise_v=noise_v, drift_rel=0.1, seed=seed)
+    sig = pickup_signal(theta, t, w, cfg, 100e3)
+    m = tmp_path / "pickup.toml"
+    m.write_text('[sampled.crank]\ncolumn = "crank"\nsample_rate_hz = 100000\nfalling = true\n'
+                 + (f'wheel = "{pattern}"\n' if stated else ""))
+    blocks = [b for b in build_blocks(load_map(m), lambda where, table: (sig.volts, {}, sig.sample_rate_hz))
+              if isinstance(b, ToothBlock)]
+    return sig, blocks, (theta, t, w)
+
+
+def _speed_rms(outs, blocks, sig, t_truth, w_truth):
+    """RMS of the tooth kinematics' speed (the tooth before the gap left out as a node) minus the
+    truth, rad/s, away from the filters' start-up."""
+    ks = tooth_kinematics_init(None, wheel=blocks[0].wheel, timer_hz=blocks[0].timer_hz, skip_beside_gap=True)
+    pieces = []
+    for r in outs:
+        ks, o = kinematics_step(ks, r)
+        pieces += o
+    pieces += kinematics_flush(ks)[1]
+    err = []
+    for seg in {p.segment for p in pieces}:
+        tt = np.concatenate([p.t_s for p in pieces if p.segment == seg]) + sig.t0_s + blocks[0].time_s
+        ww = np.concatenate([p.omega_rad_s for p in pieces if p.segment == seg])
+        err.append((ww - np.interp(tt, t_truth, w_truth))[30:-30])
+    return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+
+
+@pytest.mark.parametrize("engine", list(ENGINES))
+@pytest.mark.parametrize("pattern, noise_v, seed", [("36-2-1", 0.01, 5), ("36-2-1", 0.03, 7), ("36-2-2-2", 0.01, 5),
+                                                    ("36-2-2-2", 0.01, 11)])
+def test_moving_attenuated_tooth_beside_the_gap(tmp_path, pattern, engine, noise_v, seed):
+    """The tolerance beside the gap on wheels with several gaps: every revolution kept (the 2.5-5
+    gap ratios plus the engine's speed ripple reach 5.04 on the three-cylinder), the speed right."""
+    sig, blocks, (theta, t, w) = _real_pickup(tmp_path, pattern, engine, noise_v=noise_v, seed=seed)
+    assert blocks[0].wheel == Wheel.from_pattern(pattern)  # detected
+    st, outs = revolutions(blocks)
+    kept, rpm, start, end = kept_and_speed(outs, blocks[0].timer_hz, 0.0)
+    assert kept >= 0.95 and len(start) >= 25, [r.reasons for r in outs]  # measured 26-28 of 26-28
+    assert abs(rpm / truth_rpm(theta, t, start, end) - 1.0) < 5e-4
+    rms = _speed_rms(outs, blocks, sig, t, w)
+    assert rms < 2e-3 * np.radians(ENGINES[engine][1] * 6.0), rms  # rad/s: under 0.2 % of the mean speed
+
+
+def test_missed_tooth_beside_the_gap_on_a_36_2_2_2(tmp_path):
+    """The tooth before the reference gap at 0.2 of full height gives no edge in some revolutions:
+    those are kept without it, nothing invented (the wheel stated: detection reads a wheel whose
+    tooth is often missed as another layout)."""
+    sig, blocks, (theta, t, w) = _real_pickup(tmp_path, "36-2-2-2", "6cyl-900", attenuation=0.2, stated=True)
+    st, outs = revolutions(blocks)
+    valid = np.concatenate([r.valid for r in outs])
+    assert valid.mean() >= 0.95 and st.missed_beside_gap >= 10, (st.missed_beside_gap, valid.size)  # measured 15
+    kept = np.concatenate([r.mark_ticks for r in outs])[valid]
+    assert np.sum(kept[:, -1] < 0) == st.missed_beside_gap and np.all(kept[:, :-1] >= 0)
+    assert _speed_rms(outs, blocks, sig, t, w) < 2e-3 * np.radians(900 * 6.0)
+
+
+def test_glitch_reason_gives_the_ratio_over_its_expected_value():
+    text = teeth_reason(GLITCH, 0, 5.6, wheel=Wheel.from_pattern("36-2-1"))
+    assert "interval into tooth 0 is 1.87x its expected ratio, more than 1.80x allowed beside the gap" in text
 
 
 # ---- the CAN tooth path ----------------------------------------------------------------
