@@ -40,6 +40,7 @@ SOURCES = {
     "csv": "crankpress.acquire.csv_import:CsvSource",
     "angle": "crankpress.acquire.angle_import:AngleSource",
     "nidaqmx": "crankpress.acquire.nidaqmx_source:NidaqmxSource",
+    "sim-teeth": "crankpress.acquire.sim.teeth_source:SimTeethSource",
 }
 
 #: Entry-point group through which other distributions register sources.

@@ -36,7 +36,7 @@ from crankpress.acquire.sources import (
     source_for_file,
 )
 from crankpress.cli import main
-from crankpress.recording.blocks import BLOCK_TYPES, CounterBlock, TruthCycle
+from crankpress.recording.blocks import BLOCK_TYPES, CounterBlock, ToothBlock, TruthCycle
 from crankpress.recording.codec import topic_for
 from crankpress.recording.reader import open_recording
 
@@ -105,6 +105,21 @@ def sim_case(tmp_path, monkeypatch):
         assert {b.cycle for b in blocks if isinstance(b, TruthCycle)} == {0, 1, 2}
 
     return Case(lambda: cls.from_options(cycles=3, seed=1, sample_rate=20e3), bad, check)
+
+
+@case("sim-teeth")
+def sim_teeth_case(tmp_path, monkeypatch):
+    cls = source_class("sim-teeth")
+    missing = tmp_path / "missing.toml"
+    bad = [(str(missing), lambda: drain(cls, config=missing, cycles=2)),
+           ("--crank-wheel", lambda: drain(cls, crank_wheel="36-2-2", cycles=2))]
+
+    def check(blocks):  # 3 cycles = 6 revolutions of a 36-2-1 wheel (33 teeth), no encoder
+        tbs = [b for b in blocks if isinstance(b, ToothBlock)]
+        assert {b.pattern for b in tbs} == {"36-2-1"} and 6 * 33 - 33 <= sum(len(b) for b in tbs) <= 6 * 33 + 33
+        assert not [b for b in blocks if isinstance(b, CounterBlock)]
+
+    return Case(lambda: cls.from_options(cycles=3, seed=1, sample_rate=20e3, crank_wheel="36-2-1"), bad, check)
 
 
 @case("can")
@@ -341,7 +356,7 @@ def check_contract(cls, c: Case, tmp_path) -> list:
 
 
 def test_the_registry_is_the_built_ins():
-    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "csv", "angle", "nidaqmx"]
+    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "csv", "angle", "nidaqmx", "sim-teeth"]
     assert set(SOURCES) <= set(REGISTERED)
 
 

@@ -20,12 +20,16 @@ from helpers.wheels import ripple_truth, truth_blocks, truth_rpm
 from crankpress.acquire.can_import import CanLogSource
 from crankpress.acquire.import_map import build_blocks, load_map
 from crankpress.acquire.sampled_edges import detect_wheel
+from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, tooth_times_from_truth
 from crankpress.acquire.sim.pickup import PickupConfig, pickup_signal
 from crankpress.acquire.sources import SourceError
+from crankpress.cli import main
 from crankpress.process.kinematics import kinematics_flush, kinematics_step
 from crankpress.process.teeth import GLITCH, _sync_wheel, teeth_init, teeth_reason, teeth_step, tooth_kinematics_init
 from crankpress.recording.blocks import ToothBlock
+from crankpress.recording.info import RecordingInfo, RecordingKind
+from crankpress.recording.reader import open_recording
 from crankpress.wheel import Wheel, WheelError
 
 WHEELS = ["36-2-1", "36-2-2-2", "36-2-2-2 H6", "36-1", "12+1"]
@@ -323,3 +327,66 @@ def test_detect_wheel_needs_three_consistent_revolutions():
     theta, t, w = ripple_truth(1.5, 2400.0, 0.02, revs=6)
     g = detect_wheel(tooth_times_from_truth(truth_blocks(theta, t, w), cfg)[0])
     assert g is not None and g.name == "36-2-2-2" and g.revolutions >= 3 and math.isclose(g.share, 1.0)
+
+
+# ---- a simulated engine with any wheel from the command line (record --source sim-teeth) ----
+FOUR_CYL = {"bore_m": 0.0805, "stroke_m": 0.0882, "conrod_m": 0.1436, "compression_ratio": 10.3, "n_cylinders": 4,
+            "firing_tdc_deg": [0.0, 540.0, 180.0, 360.0]}
+
+
+def _cycle_pairs(path, truth, tol_s=2e-3):
+    """(metric, truth) pairs of the same cylinder and firing TDC time."""
+    out = []
+    for m in open_recording(path).blocks("/derived/cycles"):
+        cands = [c for c in truth if c.cylinder == m.cylinder and abs(c.time_s - m.time_s) < tol_s]
+        if len(cands) == 1:
+            out.append((m, cands[0]))
+    return out
+
+
+def test_sim_teeth_36_2_1_engine_recorded_and_processed(tmp_path):
+    """A four-cylinder at 1800 rpm on a 36-2-1 wheel, tooth 0 63 deg after firing TDC: the
+    per-cycle figures of `process` against the simulator's truth."""
+    bed = tmp_path / "bed.toml"
+    bed.write_text(SimConfig().replace(engine=FOUR_CYL, crank_train={"j0_kg_m2": 0.14}).to_toml())
+    raw, proc = tmp_path / "w3621.mcap", tmp_path / "w3621_p.mcap"
+    assert main(["record", "--source", "sim-teeth", "--crank-wheel", "36-2-1", "--first-tooth-deg", "63",
+                 "--config", str(bed), "--rpm", "1800", "--load", "30", "--cycles", "10", "--seed", "4",
+                 "-o", str(raw), "-q"]) == 0
+    rec = open_recording(raw)
+    info = RecordingInfo.from_recording(rec)
+    assert info.kind is RecordingKind.TOOTH_WHEEL and info.engine.tdc_offset_deg == 63.0
+    tbs = rec.blocks("/raw/teeth/crank")
+    assert {b.pattern for b in tbs} == {"36-2-1"} and sum(len(b) for b in tbs) >= 20 * 33
+    assert main(["process", str(raw), "-o", str(proc), "-q"]) == 0
+    pairs = _cycle_pairs(proc, rec.blocks("/truth/cycles"))
+    assert len(pairs) >= 3 * 7, len(pairs)  # the three indicated cylinders of every complete cycle
+    imep = np.array([m.imep_net_bar / t.imep_net_bar - 1.0 for m, t in pairs])
+    pmax = np.array([m.pmax_bar / t.pmax_bar - 1.0 for m, t in pairs])
+    angle = np.array([m.theta_pmax_deg - t.theta_pmax_deg for m, t in pairs])
+    # measured: net IMEP +0.005 %, Pmax +0.002 %, angle of Pmax +0.01 deg (22 cylinder-cycles)
+    assert abs(imep.mean()) < 1e-3 and abs(pmax.mean()) < 1e-3 and abs(angle.mean()) < 0.05, \
+        (imep.mean(), pmax.mean(), angle.mean())
+
+
+def test_sim_teeth_can_stream_of_a_36_2_2_2_wheel(tmp_path):
+    """--can: the ECU's CAN tooth stream of the same engine, decoded with its pattern; every
+    revolution kept and their mean speed that of the teeth beside the ADC."""
+    bed = tmp_path / "bed.toml"
+    bed.write_text(SimConfig().replace(engine=FOUR_CYL).to_toml())
+    args = ["record", "--source", "sim-teeth", "--crank-wheel", "36-2-2-2", "--config", str(bed), "--rpm", "2100",
+            "--cycles", "8", "--seed", "2", "-q"]
+    assert main([*args, "--can", "-o", str(tmp_path / "can.mcap")]) == 0
+    assert main([*args, "-o", str(tmp_path / "adc.mcap")]) == 0
+    rec = open_recording(tmp_path / "can.mcap")
+    assert RecordingInfo.from_recording(rec).kind is RecordingKind.CAN_FRAMES
+    speeds = []
+    for name in ("can.mcap", "adc.mcap"):
+        tbs = open_recording(tmp_path / name).blocks("/raw/teeth/crank")
+        assert {b.pattern for b in tbs} == {"36-2-2-2"}
+        _, outs = revolutions(tbs)
+        kept, rpm, _, _ = kept_and_speed(outs, tbs[0].timer_hz, 0.0)
+        assert kept == 1.0 and sum(len(r) for r in outs) >= 14
+        speeds.append(rpm)
+    assert abs(speeds[0] / speeds[1] - 1.0) < 1e-4, speeds
+    assert abs(speeds[0] / 2100.0 - 1.0) < 0.01, speeds
