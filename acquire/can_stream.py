@@ -442,7 +442,7 @@ class WheelCheck:
         guess = self._detect()
         return self._decide(guess) if guess is not None else self._unchecked()
 
-    def _add_teeth(self, blocks) -> bool:
+    def _add_teeth(self, blocks: list) -> bool:
         """Add the tooth times of ``blocks`` to their contiguous run (lost teeth start a new one)."""
         added = False
         for b in blocks:
@@ -473,7 +473,7 @@ class WheelCheck:
         dec = self.decoder
         # a stated wheel set the decoder's teeth / missing (a status frame that disagrees is
         # marked status_mismatch); otherwise they are the status frame's
-        status = (dec.teeth, dec.missing) if dec.teeth and self.stated is None else None
+        status = (dec.teeth, dec.missing or 0) if dec.teeth and self.stated is None else None
         bad = wheel_contradiction(found, self.stated, status)
         if bad is not None:
             raise SourceError(
