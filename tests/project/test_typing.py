@@ -63,6 +63,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.sim.motored",
     "crankpress.acquire.sim.pickup",
     "crankpress.acquire.sim.sensors",
+    "crankpress.acquire.sim.teeth_source",
     "crankpress.acquire.sim.testbed",
     "crankpress.process",
     "crankpress.process.calibration",
