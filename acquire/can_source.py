@@ -41,7 +41,7 @@ STREAM_OPTIONS = (
     Option("--timer-hz", float, "device timer frequency, Hz (default: from the status frame)"),
     Option("--wheel", str, f"wheel name in the recording (default {FrameLayout.channel})", FrameLayout.channel),
     Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
-                                 "the tooth times)"),
+                                 "the tooth times; --source sim-teeth: the wheel simulated, default 60-2)"),
 )
 
 

@@ -68,8 +68,7 @@ class SimTeethSource(Source):
                    "36-2-1 ...): teeth beside the pressure ADC, or with --can an ECU's CAN tooth stream")
     options = (
         *(o for o in SimTestBed.options if o.flag in _BED_FLAGS),
-        Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
-                                     "the tooth times)"),
+        Option("--crank-wheel", str, "crank wheel pattern to simulate, e.g. 36-2-1, 36-2-2-2 (default 60-2)"),
         Option("--first-tooth-deg", float, "angle of tooth 0 (first after the reference gap) after firing TDC, "
                                            "deg (default 78)", 78.0),
         Option("--can", bool, "record the wheel as an ECU's CAN tooth stream (no pressure)", False),
