@@ -313,6 +313,16 @@ def _period(seq, max_period=8):
     return 0
 
 
+def _period_within_one(span, count, max_period=8):
+    """Smallest period ``k`` of the (span, count) pairs between gaps when a count may differ by
+    one edge (a tooth beside a gap that gives no edge in some revolutions), or 0."""
+    for k in range(1, min(max_period, span.size // 2) + 1):
+        same = (span[k:] == span[:-k]) & (np.abs(count[k:] - count[:-k]) <= 1)
+        if np.mean(same) >= PATTERN_SHARE:
+            return k
+    return 0
+
+
 def _modal_window(seq_a, seq_c, k):
     """The most common run of ``k`` consecutive (span, count) pairs starting at a multiple of
     ``k`` phase-aligned to the first pair, and the share of windows equal to it."""
@@ -321,6 +331,37 @@ def _modal_window(seq_a, seq_c, k):
     vals, freq = np.unique(np.array([str(w) for w in wins]), return_counts=True)
     best = vals[np.argmax(freq)]
     return next(w for w in wins if str(w) == best), float(freq.max() / len(wins)), len(wins)
+
+
+def _tooth_usually_missed(win, span, count, closing_gap, k, share):
+    """The window of a wheel whose tooth before one gap gives no edge in some revolutions.
+
+    At one position of the period some windows (of the modal spans) have one edge more and
+    a closing gap (``closing_gap``, pitches) one pitch shorter than the others: that tooth
+    exists and was missed where it lacks (the one-gap rule of :func:`detect_wheel`, per
+    gap). Returns the window with that count and the share of windows that agree with it
+    (either count there, the modal one elsewhere); the modal window and its share otherwise.
+    """
+    n = (span.size // k) * k
+    if n < 2 * k:
+        return win, share
+    sp, ct, cg = span[:n].reshape(-1, k), count[:n].reshape(-1, k), closing_gap[:n].reshape(-1, k)
+    spans = np.array([a for a, _ in win])
+    counts = np.array([c for _, c in win])
+    alike = np.all(sp == spans, axis=1)
+    more = alike[:, None] & (ct == counts + 1)
+    cols = np.flatnonzero(more.any(axis=0))
+    if cols.size != 1:
+        return win, share
+    j = int(cols[0])
+    rest = np.delete(ct, j, axis=1) == np.delete(counts, j)
+    agree = alike & np.all(rest, axis=1) & ((ct[:, j] == counts[j]) | more[:, j])
+    less = agree & ~more[:, j]
+    if not less.any() or abs(np.median(cg[more[:, j], j]) - (np.median(cg[less, j]) - 1.0)) >= 0.5:
+        return win, share
+    out = list(win)
+    out[j] = (int(spans[j]), int(counts[j]) + 1)
+    return tuple(out), float(agree.mean())
 
 
 def _detect_pattern(t, p, nb, gaps, min_revolutions):
@@ -334,10 +375,13 @@ def _detect_pattern(t, p, nb, gaps, min_revolutions):
     count = np.diff(gaps)
     k = _period(span * 1000 + count)
     if k <= 1:
-        return None
+        k = _period_within_one(span, count)  # a count varies by one: a tooth beside a gap often missed
+        if k <= 1:
+            return None
     win, share, revs = _modal_window(span, count, k)
     if revs < min_revolutions:
         return False  # several gaps per revolution, but too few revolutions to tell the wheel
+    win, share = _tooth_usually_missed(win, span, count, p[gaps[1:]] / nb[gaps[1:]], k, share)
     pres, pos = [], 0
     for a, c in win:
         if not 0 < c < a:
@@ -377,7 +421,9 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     consecutive gaps (in pitches) and the edges between them repeat with a period of
     several gaps, over at least ``min_revolutions`` revolutions and in
     :data:`PATTERN_SHARE` of them, the wheel has several gaps (36-2-1, 36-2-2-2 ...) and its
-    layout is what one period shows. A signal without gaps but with one pair of half-pitch
+    layout is what one period shows; a tooth beside one of the gaps that gives no edge in
+    some revolutions (one edge fewer there, the gap one pitch longer) is counted as present.
+    A signal without gaps but with one pair of half-pitch
     periods per revolution is an ``N+1`` wheel. Otherwise, one gap: the edges between
     consecutive gaps are counted, and ``teeth`` is the revolution time divided by the
     median pitch (rounded), so a tooth beside the gap that is lost or split does not change

@@ -178,17 +178,23 @@ def test_moving_attenuated_tooth_beside_the_gap(tmp_path, pattern, engine, noise
     assert rms < 2e-3 * np.radians(ENGINES[engine][1] * 6.0), rms  # rad/s: under 0.2 % of the mean speed
 
 
-def test_missed_tooth_beside_the_gap_on_a_36_2_2_2(tmp_path):
-    """The tooth before the reference gap at 0.2 of full height gives no edge in some revolutions:
-    those are kept without it, nothing invented (the wheel stated: detection reads a wheel whose
-    tooth is often missed as another layout)."""
-    sig, blocks, (theta, t, w) = _real_pickup(tmp_path, "36-2-2-2", "6cyl-900", attenuation=0.2, stated=True)
+@pytest.mark.parametrize("engine, missed", [("3cyl-2400", 25), ("6cyl-900", 15)])
+@pytest.mark.parametrize("pattern", ["36-2-1", "36-2-2-2"])
+def test_missed_tooth_beside_the_gap(tmp_path, pattern, engine, missed):
+    """The tooth before the reference gap at 0.2 of full height gives no edge in most (the
+    three-cylinder: all but one) or about half (the six-cylinder) of the revolutions: the
+    wheel is still detected with that tooth, and those revolutions are kept without it,
+    nothing invented."""
+    sig, blocks, (theta, t, w) = _real_pickup(tmp_path, pattern, engine, attenuation=0.2)
+    assert blocks[0].wheel == Wheel.from_pattern(pattern)  # not the wheel without that tooth, not 18-1
     st, outs = revolutions(blocks)
     valid = np.concatenate([r.valid for r in outs])
-    assert valid.mean() >= 0.95 and st.missed_beside_gap >= 10, (st.missed_beside_gap, valid.size)  # measured 15
+    assert valid.mean() >= 0.95 and st.missed_beside_gap == missed, (st.missed_beside_gap, valid.size)
     kept = np.concatenate([r.mark_ticks for r in outs])[valid]
     assert np.sum(kept[:, -1] < 0) == st.missed_beside_gap and np.all(kept[:, :-1] >= 0)
-    assert _speed_rms(outs, blocks, sig, t, w) < 2e-3 * np.radians(900 * 6.0)
+    assert _speed_rms(outs, blocks, sig, t, w) < 2e-3 * np.radians(ENGINES[engine][1] * 6.0)
+    _, stated, _ = _real_pickup(tmp_path, pattern, engine, attenuation=0.2, stated=True)
+    assert stated[0].wheel == blocks[0].wheel  # the stated wheel agrees with the data
 
 
 def test_glitch_reason_gives_the_ratio_over_its_expected_value():
