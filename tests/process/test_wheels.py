@@ -350,6 +350,7 @@ def _cycle_pairs(path, truth, tol_s=2e-3):
     return out
 
 
+@pytest.mark.slow
 def test_sim_teeth_36_2_1_engine_recorded_and_processed(tmp_path):
     """A four-cylinder at 1800 rpm on a 36-2-1 wheel, tooth 0 63 deg after firing TDC: the
     per-cycle figures of `process` against the simulator's truth."""
@@ -375,6 +376,7 @@ def test_sim_teeth_36_2_1_engine_recorded_and_processed(tmp_path):
         (imep.mean(), pmax.mean(), angle.mean())
 
 
+@pytest.mark.slow
 def test_sim_teeth_can_stream_of_a_36_2_2_2_wheel(tmp_path):
     """--can: the ECU's CAN tooth stream of the same engine, decoded with its pattern; every
     revolution kept and their mean speed that of the teeth beside the ADC."""
