@@ -187,9 +187,13 @@ def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, st
     from ..process.tdc import TdcError, find_fired_tdc_offset
 
     stated = (override or info.engine).tdc_offset_deg
-    if stated is not None or not info.analog_channels:
+    if stated is not None:
         return {}, ""
     frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    if not info.analog_channels:
+        note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
+                f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
+        return {}, note
     try:
         res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
         why = res.usable()

@@ -106,8 +106,12 @@ def test_linear_scale_is_folded_into_the_codes_and_processes_identically(sim, tm
                                                         for c in chans})
     m2 = _map(tmp_path / "m2.toml", chans)
     assert main(["import", str(tdms2), "--map", str(m2), "-o", str(tmp_path / "i2.mcap"), "-q"]) == 0
-    assert main(["process", str(tmp_path / "i2.mcap"), "-o", str(tmp_path / "i2_p.mcap"), "-q"]) == 0
-    assert main(["process", str(d / "run.mcap"), "-o", str(tmp_path / "run_p.mcap"), "-q"]) == 0
+    # the same stated TDC offset on both sides (the import states none: it would be estimated)
+    engine = tmp_path / "engine.toml"
+    engine.write_text("[engine]\ntdc_offset_deg = 0.0\n")
+    for src, dst in (("i2.mcap", "i2_p.mcap"), ("run.mcap", "run_p.mcap")):
+        src_path = tmp_path / src if src == "i2.mcap" else d / src
+        assert main(["process", str(src_path), "-o", str(tmp_path / dst), "--engine", str(engine), "-q"]) == 0
     a, b = load_cycles(tmp_path / "run_p.mcap"), load_cycles(tmp_path / "i2_p.mcap")
     assert np.isfinite(a.metrics["pmax_bar"]).sum() >= 9
     assert np.array_equal(a.metrics["pmax_bar"], b.metrics["pmax_bar"], equal_nan=True)

@@ -266,7 +266,10 @@ def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
         got = np.mod(_ticks(imp, r).astype(np.int64) - int(_ticks(imp, "rev")[0]), 2**32) / tb
         assert got.shape == t_edges[r].shape
         assert np.abs(got - t_edges[r]).max() <= 1 / tb + q  # counter tick + analyser quantisation
-    assert main(["process", str(out), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    # the simulator states its index angle; the edge list does not: process it in the same frame
+    (tmp_path / "e.toml").write_text(f"[engine]\ntdc_offset_deg = {CFG.encoder.index_angle_deg}\n")
+    assert main(["process", str(out), "-o", str(tmp_path / "la_p.mcap"), "--engine", str(tmp_path / "e.toml"),
+                 "-q"]) == 0
     a = open_recording(d / "run_p.mcap").blocks("/derived/kinematics")
     b = open_recording(tmp_path / "la_p.mcap").blocks("/derived/kinematics")
     wa, wb = _cat(a, "omega_rad_s"), _cat(b, "omega_rad_s")

@@ -74,10 +74,13 @@ def test_foreign_engine_tdms_with_engine_table(foreign_tdms, capsys):
     assert main(["import", str(tdms), "--map", str(d / "without.toml"), "-o", str(d / "without.mcap"), "-q"]) == 0
     capsys.readouterr()
     assert main(["process", str(d / "without.mcap"), "-o", str(d / "without_p.mcap"), "-q"]) == 0
-    assert "no engine description" in capsys.readouterr().err
+    shown = capsys.readouterr()
+    assert "no engine description" in shown.err and "TDC offset estimated from" in shown.out
     pairs = _match(_metrics(d / "without_p.mcap"), truth, t0)
     angle = np.mean([m.theta_pmax_deg - t.theta_pmax_deg for m, t in pairs])
-    assert abs(angle + BED3_INDEX_DEG) < 0.15  # the index taken as TDC: every angle off by the offset
+    # no offset stated: estimated from the fired cycles (with the default geometry, not this engine's),
+    # rather than the index taken as TDC, which would put every angle off by the whole offset
+    assert abs(angle) < 0.5 < BED3_INDEX_DEG, angle
 
 
 # ---- 2. a single-cylinder 60-2 engine, tab-separated scope export -------------------------------
