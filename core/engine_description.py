@@ -235,7 +235,9 @@ class EngineDescription:
         """The engine as plain data (SI units, deg; ``tdc_offset_deg`` only when known): what
         the engine is, e.g. a model's validity range, equal for equal engines. With
         ``with_source``, the ``engine`` section of a recording's metadata: also ``source``,
-        the :class:`EngineSource` value, which :meth:`from_metadata` reads back."""
+        the :class:`EngineSource` value, which :meth:`from_metadata` reads back, and ``pegging``
+        when it is not ``auto`` (how the recorded pressure is to be pegged travels with it: an
+        absolute sensor, a trace pegged already; not part of what the engine is)."""
         md = self.geometry.to_dict()
         md.update(crankcase_pressure_bar=self.crankcase_pressure_bar)
         if self.tdc_offset_deg is not None:
@@ -243,6 +245,8 @@ class EngineDescription:
         md.update(cylinder_tdc_offset_deg=list(self.cylinder_tdc_offset_deg or ()), name=self.name)
         if with_source:
             md["source"] = self.source.value
+            if self.pegging.get("method", "auto") != "auto":
+                md["pegging"] = dict(self.pegging)
         return md
 
     @classmethod
@@ -276,10 +280,11 @@ class EngineDescription:
             except ValueError:
                 raise EngineFileError(f"{where}: source = {engine.get('source')!r}; valid: "
                                       f"{', '.join(s.value for s in EngineSource)}") from None
+        pegging = _pegging(f"{where}.pegging", engine.get("pegging", {"method": "auto"}))
         return cls(geo, None if offset is None else _number(where, "tdc_offset_deg", offset, lo=-360.0, hi=360.0),
                    None if corr is None else tuple(_number_list(where, "cylinder_tdc_offset_deg", corr, n)),
                    _number(where, "crankcase_pressure_bar", engine.get("crankcase_pressure_bar", 1.0), lo=0.0),
-                   name=str(engine.get("name", "default")), origin=origin, source=source)
+                   pegging=pegging, name=str(engine.get("name", "default")), origin=origin, source=source)
 
     # ---- files ---------------------------------------------------------------------------
     @classmethod

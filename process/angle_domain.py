@@ -30,11 +30,30 @@ from ..recording.info import AngleAxis
 from .coalesce import AnalogRun
 from .revolutions import Revolutions
 
-__all__ = ["ANGLE_TIMEBASE_TICKS_PER_DEG", "angle_stream", "keep_block"]
+__all__ = ["ANGLE_TIMEBASE_TICKS_PER_DEG", "angle_steps_deg", "angle_stream", "keep_block"]
 
 #: Ticks per crank degree of the node map's time base (the nodes' times are exact to 1e-6 deg).
 ANGLE_TIMEBASE_TICKS_PER_DEG = 1_000_000
 _PPR = 360
+
+
+def angle_steps_deg(axis: AngleAxis, step_deg: float, fine_step_deg: float) -> tuple[float, float]:
+    """The fine and the output grid step of an angle-domain recording, deg.
+
+    The fine grid (figures, pegging, heat release) is the file's samples when they are coarser
+    than ``fine_step_deg`` (and their step divides 180 deg, as every fine step must): a finer
+    grid would be the 4-point cubic through them, whose noise is no longer white, and the Pmax
+    rule would take it for a noiseless trace (it then falls back to the 3-point vertex of the
+    interpolated noise: 0.37 deg off on a 1 deg export). The output grid ``step_deg`` is kept
+    when it is a whole multiple of the fine step, else the nearest one (never finer than the
+    file).
+    """
+    fine = float(fine_step_deg)
+    q = 180.0 / axis.step_deg
+    if axis.step_deg > fine and abs(q - round(q)) < 1e-9:
+        fine = float(axis.step_deg)
+    grid = fine * max(1, round(step_deg / fine))
+    return fine, (float(step_deg) if abs(grid - step_deg) < 1e-9 * fine else grid)
 
 
 def _codes(blocks: list) -> tuple[tuple, np.ndarray]:

@@ -48,7 +48,7 @@ from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
 from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, AngleAxis, RecordingInfo
-from .angle_domain import angle_stream, keep_block
+from .angle_domain import angle_steps_deg, angle_stream, keep_block
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
@@ -198,9 +198,12 @@ class PipelineConfig:
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
-        elif kind == "angle":
-            fields.update(angle_axis=info.angle_axis)
+        elif kind == "angle":  # its axis is in the convention frame (the mapping's zero): the TDC is known
+            fields.update(angle_axis=info.angle_axis, tdc_offset_deg=0.0)
         fields.update(overrides)
+        if kind == "angle" and fields["angle_axis"] is not None:  # the grid never finer than the file's samples
+            fields["step_deg"] = angle_steps_deg(fields["angle_axis"], fields.get("step_deg", cls.step_deg),
+                                                 PressureConfig.fine_step_deg)[1]
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:
             try:
@@ -247,7 +250,9 @@ class PipelineConfig:
         if self.pressure is not None:
             return self.pressure
         cyl = self.cylinders if self.cylinders is not None else range(1, self.geometry.n_cylinders + 1)
-        return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg,
+        fine = {} if self.angle_axis is None else {  # the angle path: its samples, when coarser
+            "fine_step_deg": angle_steps_deg(self.angle_axis, self.step_deg, PressureConfig.fine_step_deg)[0]}
+        return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg, **fine,
                               manifold_channel=MANIFOLD_CHANNEL if self.manifold and self.pegging_method in
                               ("auto", "manifold") else None)
 

@@ -187,7 +187,7 @@ def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, st
     from ..process.tdc import TdcError, find_fired_tdc_offset
 
     stated = (override or info.engine).tdc_offset_deg
-    if stated is not None or not info.analog_channels:
+    if stated is not None or not info.analog_channels or info.chain == "angle":  # angle: the axis states TDC
         return {}, ""
     frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
     try:

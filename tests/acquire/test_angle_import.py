@@ -3,7 +3,10 @@
 A simulated recording is processed in the time domain (0.1 deg grid, polytropic pegging);
 the per-cycle pegged pressure of its derived file is written as an export (long, wide and
 single-cycle forms, .csv and .xlsx, 0.1 and 1 deg steps, zero not at firing TDC), imported,
-processed and its per-cycle figures compared with the time domain's.
+processed and its per-cycle figures compared with the time domain's. A 1 deg export is every
+tenth sample of the 0.1 deg trace (what an encoder-clocked ADC at 1 deg records: each sample
+keeps its own noise); its IMEP differs from the 0.1 deg one by that noise, which sets the bound
+(:func:`_imep_noise_bar`).
 """
 
 import functools
@@ -17,6 +20,8 @@ from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
+from crankpress.engine import EngineGeometry
+from crankpress.process.metrics import trapezoid_weights
 from crankpress.process.offline import process_recording
 from crankpress.recording import blocks as B
 from crankpress.recording.reader import open_recording
@@ -27,6 +32,23 @@ FOUR_CYL = SimConfig().replace(engine={"bore_m": 0.0805, "stroke_m": 0.0882, "co
                                        "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)},
                                crank_train={"j0_kg_m2": 0.14}, adc={"channels": ("p_cyl1", "p_cyl2", "p_cyl3",
                                                                                 "p_cyl4")})
+SIX_CYL_TDC = (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)  # firing order 1-5-3-6-2-4
+#: A 6-cylinder engine, pressure without sensor noise (the figures at 1 deg are then limited by
+#: the sampling alone), at a speed and load other than the default.
+SIX_CYL = SimConfig().replace(engine={"bore_m": 0.086, "stroke_m": 0.094, "conrod_m": 0.152,
+                                      "compression_ratio": 9.6, "n_cylinders": 6, "firing_tdc_deg": SIX_CYL_TDC},
+                              crank_train={"j0_kg_m2": 0.2}, pressure_sensor={"noise_bar": 0.0},
+                              adc={"channels": tuple(f"p_cyl{c}" for c in range(1, 7))})
+ENGINE6 = """[engine]
+bore_mm = 86.0
+stroke_mm = 94.0
+conrod_mm = 152.0
+compression_ratio = 9.6
+cylinders = 6
+firing_tdc_deg = [0.0, 480.0, 240.0, 600.0, 120.0, 360.0]
+[pegging]
+method = "absolute"
+"""
 ENGINE4 = """[engine]
 bore_mm = 80.5
 stroke_mm = 88.2
@@ -46,15 +68,16 @@ def _blocks(path, cls):
 @functools.cache
 def _time_domain(tmp_root, name):
     """(per-cycle pressures, metrics by (cycle, cylinder), firing TDCs) of a simulated recording processed in time."""
-    cfg, rpm = (None, 1000.0) if name == "3cyl" else (FOUR_CYL, 1850.0)
+    cfg, rpm, load, tdc = {"3cyl": (None, 1000.0, 10.0, (0.0, 240.0, 480.0)),
+                           "4cyl": (FOUR_CYL, 1850.0, 10.0, (0.0, 540.0, 180.0, 360.0)),
+                           "6cyl": (SIX_CYL, 1400.0, 40.0, SIX_CYL_TDC)}[name]
     raw, der = tmp_root / f"{name}.mcap", tmp_root / f"{name}_p.mcap"
-    tb = SimTestBed(config=cfg, speed_rpm=rpm, cycles=8, seed=5) if cfg else SimTestBed(speed_rpm=rpm, cycles=8,
-                                                                                         seed=5)
+    tb = SimTestBed(config=cfg, speed_rpm=rpm, load_nm=load, cycles=8, seed=5) if cfg else SimTestBed(
+        speed_rpm=rpm, load_nm=load, cycles=8, seed=5)
     record(tb, raw)
     process_recording(raw, der, step_deg=0.1, progress=False, pegging_method="polytropic")
     cp = sorted(_blocks(der, B.CylinderPressure), key=lambda b: b.cycle)
     cm = {(b.cycle, b.cylinder): b for b in _blocks(der, B.CycleMetrics)}
-    tdc = (0.0, 240.0, 480.0) if name == "3cyl" else (0.0, 540.0, 180.0, 360.0)
     return cp, cm, tdc, rpm
 
 
@@ -115,29 +138,55 @@ def _angle_metrics(root, tag, export, mapping, args=()):
     return {(b.cycle, b.cylinder): b for b in _blocks(der, B.CycleMetrics)}
 
 
-def _inside(cycle, cyl, cycles, tdc):
+def _inside(cycle, cyl, cycles, tdc, first_deg=None):
     """The cylinder cycle's window, knots and compression fits lie in the exported cycles."""
-    lo = 720 * cycles[0] - 120 if len(tdc) == 3 else 720 * cycles[0] - 90
+    lo = 720 * cycles[0] + (first_deg if first_deg is not None else -120 if len(tdc) == 3 else -90)
     hi = lo + 720 * len(cycles)
     f = 720 * cycle + tdc[cyl - 1]
     return f - 905 >= lo and f + 695 <= hi
 
 
-def _compare(am, cm, cycles, tdc, *, all_cycles=False, tol=1e-3, deg_tol=0.1):
+def _compare(am, cm, cycles, tdc, *, all_cycles=False, tol=1e-3, deg_tol=0.1, fields=FIELDS, bound_bar=None,
+             first_deg=None):
+    """Compare ``fields``; ``bound_bar`` (field -> bar) replaces the relative tolerance of a field."""
     compared = 0
     for (k, c), a in am.items():
-        if not (all_cycles or _inside(k, c, cycles, tdc)):
+        if not (all_cycles or _inside(k, c, cycles, tdc, first_deg)):
             continue
         t = cm[(k, c)]
-        for f in FIELDS:
+        for f in fields:
             va, vt = getattr(a, f), getattr(t, f)
             if f.endswith("_deg"):
                 assert abs(va - vt) <= deg_tol, (k, c, f, va, vt)
+            elif bound_bar and f in bound_bar:
+                assert abs(va - vt) <= bound_bar[f], (k, c, f, va, vt, bound_bar[f])
             else:  # PMEP relative to the cycle's work (it is a small difference of two large ones)
                 scale = abs(t.imep_gross_bar) if f == "pmep_bar" else abs(vt)
                 assert abs(va - vt) <= tol * scale, (k, c, f, va, vt)
         compared += 1
     return compared
+
+
+def _noise_sigma_bar(p):
+    """White-noise standard deviation of a trace (its rows) from the median |third difference|."""
+    d3 = np.abs(np.diff(p, n=3, axis=-1))
+    return float(np.median(d3) / 0.6745 / np.sqrt(20.0))
+
+
+def _imep_noise_bar(geometry, sigma_bar, lo_deg, hi_deg, step_deg=1.0, fine_deg=0.1):
+    """Standard deviation of (IMEP from every ``step/fine``-th sample) - (IMEP from all samples), bar,
+    for white noise ``sigma_bar`` per sample: the trapezoidal sums' weight difference, sqrt(sum dw^2) sigma."""
+    k = int(round(step_deg / fine_deg))
+
+    def w(step):
+        th = np.arange(-360.0, 360.0 + step / 2, step)
+        i0, i1 = int(round((lo_deg + 360) / step)), int(round((hi_deg + 360) / step)) + 1
+        return trapezoid_weights(geometry.cylinder_volume_m3(th), i0, i1) / geometry.swept_volume_m3
+
+    w_fine = w(fine_deg)
+    w_coarse = np.zeros_like(w_fine)
+    w_coarse[::k] = w(step_deg)
+    return float(sigma_bar * np.sqrt(np.sum((w_coarse - w_fine) ** 2)))
 
 
 def test_long_csv_3cyl_0p1deg_matches_time_domain(root):
@@ -152,8 +201,7 @@ def test_long_csv_3cyl_0p1deg_matches_time_domain(root):
     _compare(am, cm, cycles, tdc, all_cycles=True, tol=5e-3, deg_tol=0.2)  # the ends: periodic extension
 
 
-@pytest.mark.parametrize("step_deg", [0.1, pytest.param(1.0, marks=pytest.mark.xfail(
-    reason="1 deg exports: net IMEP measured up to 0.23 %, angle of Pmax 0.37 deg off (not resolved yet)"))])
+@pytest.mark.parametrize("step_deg", [0.1, 1.0])
 def test_wide_xlsx_4cyl_zero_not_at_tdc_matches_time_domain(root, step_deg):
     cp, cm, tdc, rpm = _time_domain(root, "4cyl")
     cycles, theta, p = _export(cp, step_deg, 90.0)  # the file's 90 deg is firing TDC of cylinder 1
@@ -163,7 +211,73 @@ def test_wide_xlsx_4cyl_zero_not_at_tdc_matches_time_domain(root, step_deg):
                         + f"[operating_point]\nspeed_rpm = {rpm}\n")
     # the wide form has no cycle column: the cycles count from 0
     shifted = {(k + cycles[0], c): v for (k, c), v in am.items()}
-    assert _compare(shifted, cm, cycles, tdc) >= 4
+    bound = None
+    if step_deg == 1.0:  # the IMEPs keep the noise of the samples left: 4 sigma of the closed form
+        geo = EngineGeometry(bore_m=0.0805, stroke_m=0.0882, conrod_m=0.1436, compression_ratio=10.3,
+                             n_cylinders=4, firing_tdc_deg=tdc)
+        sigma = _noise_sigma_bar(np.stack([b.pressure_bar.T for b in cp]))
+        assert 0.005 < sigma < 0.03  # the simulator's 0.02 bar sensor noise on the 0.1 deg grid
+        net, gross = (4.0 * _imep_noise_bar(geo, sigma, a, b) for a, b in ((-360, 360), (-180, 180)))
+        bound = {"imep_net_bar": net, "imep_gross_bar": gross, "pmep_bar": float(np.hypot(net, gross))}
+        assert net / np.mean([t.imep_net_bar for t in cm.values()]) < 5e-3  # 1 sigma ~0.09 % of net IMEP here
+    assert _compare(shifted, cm, cycles, tdc, bound_bar=bound) >= 4
+
+
+def test_six_cylinder_1deg_absolute_long_csv_matches_time_domain(root):
+    """A 6-cylinder engine at 1400 rpm and 40 N m, no sensor noise, exported at 1 deg as absolute
+    pressure (``[pegging] method = "absolute"``): the figures, heat release included, are those of
+    the 0.1 deg time-domain processing, and the pressure is kept as recorded."""
+    cp, cm, tdc, rpm = _time_domain(root, "6cyl")
+    cycles, theta, p = _export(cp, 1.0, 0.0)
+    first_deg = float(theta[0])
+    path = root / "six.csv"
+    _write_long(path, cycles, theta, p)
+    am = _angle_metrics(root, "six", path, _mapping(6, speed=rpm) + ENGINE6)
+    fields = tuple(f for f in (*FIELDS, "mfb10_deg", "mfb90_deg") if f != "theta_pmax_deg")
+    assert _compare(am, cm, cycles, tdc, fields=fields, first_deg=first_deg) >= 12
+    # without sensor noise the quartic's misfit exceeds the noise at 0.1 deg, and the Pmax rule narrows
+    # its window there but not at 1 deg (where the third differences carry the signal): measured 0.13 deg
+    assert _compare(am, cm, cycles, tdc, fields=("theta_pmax_deg",), deg_tol=0.2, first_deg=first_deg) >= 12
+    # absolute: not moved, the highest sample of each window is the file's own value
+    for (k, c), a in am.items():
+        if not _inside(k, c, cycles, tdc, first_deg):
+            continue
+        local = theta - first_deg + 720 * cycles[0] + first_deg  # convention angle of each row of cycle 0
+        rows = [(j, i) for j, cyc in enumerate(cycles) for i in range(len(theta))
+                if -90.0 <= local[i] + 720 * (cyc - cycles[0]) - 720 * k - tdc[c - 1] < 120.0]
+        assert a.pmax_sample_bar == max(p[j, i, c - 1] for j, i in rows)
+    raw = root / "six.mcap"
+    assert main(["process", str(raw), "-o", str(root / "six_poly.mcap"), "--pegging", "polytropic", "--quiet"]) == 0
+    poly = {(b.cycle, b.cylinder): b for b in _blocks(root / "six_poly.mcap", B.CycleMetrics)}
+    moved = [abs(poly[key].pmax_sample_bar - a.pmax_sample_bar) for key, a in am.items() if key in poly]
+    assert max(moved) > 1e-4  # pegging again would have moved it (the check above can fail)
+
+
+@pytest.mark.parametrize("step_deg", [1.0, 0.5])
+def test_closed_form_peak_sampled_coarsely_is_unbiased(tmp_path, step_deg):
+    """A known trace (a Gaussian peak of 30 bar at 7.3 deg on 1 bar, one cylinder, no pegging):
+    Pmax, its angle and the net IMEP from its samples at 1 and 0.5 deg against the closed form."""
+    peak_deg, width_deg = 7.3, 20.0
+
+    def p_bar(th):
+        return 1.0 + 30.0 * np.exp(-(((th + 360.0) % 720.0 - 360.0 - peak_deg) / width_deg) ** 2)
+
+    theta = np.arange(-360.0, 360.0, step_deg)
+    path = tmp_path / "gauss.csv"
+    _write_long(path, [0], theta, p_bar(theta)[None, :, None], with_cycle_column=False)
+    mapping = _mapping(1, cycle_column=False, speed=1500.0) + (
+        "[engine]\nbore_mm = 95.0\nstroke_mm = 100.0\nconrod_mm = 160.0\ncompression_ratio = 17.0\n"
+        "cylinders = 1\nfiring_tdc_deg = [0.0]\n[pegging]\nmethod = \"none\"\n")
+    am = _angle_metrics(tmp_path, "gauss", path, mapping)
+    a = am[(0, 1)]
+    assert a.pmax_bar == pytest.approx(31.0, rel=1e-4)
+    assert a.theta_pmax_deg == pytest.approx(peak_deg, abs=0.02)
+    geo = EngineGeometry(bore_m=0.095, stroke_m=0.1, conrod_m=0.16, compression_ratio=17.0, n_cylinders=1,
+                         firing_tdc_deg=(0.0,))
+    th = np.linspace(-360.0, 360.0, 720_001)
+    v = geo.cylinder_volume_m3(th)
+    exact = float(np.sum(0.5 * (p_bar(th[1:]) + p_bar(th[:-1])) * np.diff(v)) / geo.swept_volume_m3)
+    assert a.imep_net_bar == pytest.approx(exact, rel=2e-4)
 
 
 def test_single_cycle_restart_form_and_cli(root, capsys):
