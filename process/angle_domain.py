@@ -41,7 +41,8 @@ def angle_steps_deg(axis: AngleAxis, step_deg: float, fine_step_deg: float) -> t
     """The fine and the output grid step of an angle-domain recording, deg.
 
     The fine grid (figures, pegging, heat release) is the file's samples when they are coarser
-    than ``fine_step_deg`` (and their step divides 180 deg, as every fine step must): a finer
+    than ``fine_step_deg`` (their step divides 180 deg, as every fine step must, and they lie on
+    its lattice, 0 = firing TDC of cylinder 1; otherwise the default fine grid): a finer
     grid would be the 4-point cubic through them, whose noise is no longer white, and the Pmax
     rule would take it for a noiseless trace (it then falls back to the 3-point vertex of the
     interpolated noise: 0.37 deg off on a 1 deg export). The output grid ``step_deg`` is kept
@@ -49,8 +50,8 @@ def angle_steps_deg(axis: AngleAxis, step_deg: float, fine_step_deg: float) -> t
     file).
     """
     fine = float(fine_step_deg)
-    q = 180.0 / axis.step_deg
-    if axis.step_deg > fine and abs(q - round(q)) < 1e-9:
+    q, r = 180.0 / axis.step_deg, axis.first_deg / axis.step_deg  # r: the samples on the grid's lattice
+    if axis.step_deg > fine and abs(q - round(q)) < 1e-9 and abs(r - round(r)) < 1e-6:
         fine = float(axis.step_deg)
     grid = fine * max(1, round(step_deg / fine))
     return fine, (float(step_deg) if abs(grid - step_deg) < 1e-9 * fine else grid)

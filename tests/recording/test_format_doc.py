@@ -52,3 +52,23 @@ def test_doc_indexed_read_figure_names_the_bench():
     assert (DOC.parents[1] / "bench" / "bench_reader.py").is_file()
     gain = re.search(r"\| `/testbed/setpoint` \| 1 \(first chunk only\) \| (\d+) ms \| ([\d.]+) ms \| (\d+)x \|", text)
     assert gain and float(gain[1]) / float(gain[2]) > 10
+
+
+def test_doc_angle_domain_example_reads_the_rows_on_their_angles(tmp_path, monkeypatch):
+    """The angle-domain reading example gives back a file's rows in bar, on their convention angles."""
+    from crankpress.acquire.angle_import import AngleSource
+    from crankpress.acquire.capture import record
+
+    theta = np.arange(-90.0, 630.0, 1.0)  # the file's angles; zero_deg 30: convention -120 .. 600
+    p_kpa = 100.0 + 50.0 * np.cos(np.deg2rad(theta))
+    rows = [f"{c},{t:g},{float(v)!r}" for c in (7, 8) for t, v in zip(theta, p_kpa + c)]
+    (tmp_path / "a.csv").write_text("cycle,CA,P1\n" + "\n".join(rows) + "\n")
+    (tmp_path / "a.toml").write_text('[angle]\ncolumn = "CA"\ncycle_column = "cycle"\nzero_deg = 30.0\n'
+                                     'speed_rpm = 1500\n[angle.channels.p_cyl1]\ncolumn = "P1"\nunit = "kPa"\n')
+    record(AngleSource(tmp_path / "a.csv", tmp_path / "a.toml"), tmp_path / "angle.mcap")
+    code = next(c for c in re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S) if "angle_axis" in c)
+    monkeypatch.chdir(tmp_path)
+    scope = {}
+    exec(code, scope)
+    np.testing.assert_allclose(scope["bar"], np.concatenate([p_kpa + 7, p_kpa + 8]) / 100.0, rtol=1e-12)
+    np.testing.assert_allclose(scope["theta_deg"], np.concatenate([theta - 30 + 720 * 7, theta - 30 + 720 * 8]))
