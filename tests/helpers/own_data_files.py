@@ -149,6 +149,23 @@ def bench_csv(path: Path) -> None:
         np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.8f", "%.4f", "%.4f", "%.6f"))
 
 
+def angle_csv(path: Path) -> None:
+    """Case 5's angle-domain export: the pegged (absolute) pressure of a simulated 3-cylinder
+    engine at 1600 rpm, 1 deg steps, one row per angle, the cycles stacked with a cycle column."""
+    from crankpress.process.offline import process_recording
+
+    raw, der = path.with_name("_angle_source.mcap"), path.with_name("_angle_source_p.mcap")
+    record(SimTestBed(speed_rpm=1600, load_nm=25, cycles=6, seed=7), raw, progress=False)
+    process_recording(raw, der, step_deg=1.0, progress=False, pegging_method="polytropic")
+    cp = sorted((b for _, _, b in open_recording(der).iter_messages(["/derived/pressure"])), key=lambda b: b.cycle)
+    with open(path, "w") as f:
+        f.write("cycle,Crank angle [deg],P1 [bar],P2 [bar],P3 [bar]\n")
+        for b in cp:
+            theta = b.theta0_deg - 720 * b.cycle + b.step_deg * np.arange(b.pressure_bar.shape[0])
+            np.savetxt(f, np.column_stack([np.full(theta.size, b.cycle), theta, b.pressure_bar]), delimiter=",",
+                       fmt=("%d", "%.1f", "%.5f", "%.5f", "%.5f"))
+
+
 def make_walkthrough_files(rec_dir: Path) -> None:
     """Every input file of the walk-through (data and mappings) in ``rec_dir``."""
     rec_dir.mkdir(parents=True, exist_ok=True)
@@ -156,5 +173,6 @@ def make_walkthrough_files(rec_dir: Path) -> None:
     bed3_motored(rec_dir / "bed3_motored.mcap")
     scope_txt(rec_dir / "scope.txt")
     bench_csv(rec_dir / "bench.csv")
+    angle_csv(rec_dir / "angle.csv")
     for name, text in doc_files().items():
         (rec_dir / name).write_text(text)
