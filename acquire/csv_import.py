@@ -34,17 +34,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording.blocks import AnalogBlock, CounterBlock, ToothBlock
+from ..recording.blocks import AnalogBlock, Marker
 from .import_map import (
     ImportMap,
     MappedFileSource,
+    _wheel_of,
     analog_column,
     build_blocks,
+    cam_metadata,
+    glitch_us_of,
     load_map,
     sampled_encoder_metadata,
     scaling_source,
 )
-from .sampled_edges import counter_block, find_gaps, tooth_block
+from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
 from .sources import SourceError
 from .text_table import TextTable
 
@@ -88,7 +91,7 @@ class CsvSource(MappedFileSource):
                 self.table.index(t["column"], where)
         if self.time_column is not None:
             self.table.index(self.time_column, "csv.time_column")
-        self.edge_tables = {name: self._edge_table(name, t) for name, t in self.map.edges.items() if t.get("file")}
+        edge_tables = {name: self._edge_table(name, t) for name, t in self.map.edges.items() if t.get("file")}
         if self.map.edges and self.time_column is None:
             raise SourceError("mapping: [edges.*] need the time of each row: [csv] time_column = \"...\"")
         self.t_first_s = None
@@ -100,6 +103,10 @@ class CsvSource(MappedFileSource):
             head = self._head_time()
             self.t_first_s = float(head[0]) if head.size else 0.0
         self.duration_s = None
+        self._sampled_notes: list[str] = []
+        #: The edge lists, read, deglitched and decided (polarity, wheel) before any block.
+        self.edge_lists = {name: _EdgeList(self, name, t, edge_tables.get(name, self.table))
+                           for name, t in self.map.edges.items()}
 
     # -- layout ----------------------------------------------------------------
     def _table(self, path: Path) -> TextTable:
@@ -165,15 +172,25 @@ class CsvSource(MappedFileSource):
             stored = (f"int16 codes (quantised, step {t['quantise_step']})" if "quantise_step" in t
                       else "float64 samples")
             chans[role] = {"column": t["column"], "scaling": scaling_source(t, {}), "stored": stored}
-        return {"csv": {"file": self.path.name, "delimiter": self.table.delimiter_name,
-                        "decimal": self.table.decimal, "columns": self.table.columns,
-                        "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
-                        "time_column": self.time_column, "analog": chans, "mapping": self.map.text},
-                "sensors": {"counters": sampled_encoder_metadata(self.map)}}
+        csv = {"file": self.path.name, "delimiter": self.table.delimiter_name,
+               "decimal": self.table.decimal, "columns": self.table.columns,
+               "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
+               "time_column": self.time_column, "analog": chans, "mapping": self.map.text}
+        sensors: dict = {"counters": sampled_encoder_metadata(self.map)}
+        if self.edge_lists:
+            csv["edges"] = {name: e.meta for name, e in self.edge_lists.items()}
+        cams = [e for e in self.edge_lists.values() if e.kind == "cam"]
+        if cams:
+            sensors["cam"] = cam_metadata(cams[0].name, cams[0].t, cams[0].falling)
+        return {"csv": csv, "sensors": sensors}
+
+    def notes(self) -> list[str]:
+        """What the import decided about each edge list (glitches, polarity, wheel, cam)."""
+        return [n for e in self.edge_lists.values() for n in e.notes] + super().notes()
 
     def blocks(self) -> Iterator:
         streams = [self._whole_column_blocks(), self._main_stream()]
-        streams += [self._edge_file_stream(name, table) for name, table in self.edge_tables.items()]
+        streams += [e.blocks() for e in self.edge_lists.values()]
         yield from heapq.merge(*streams, key=lambda b: b.time_s)
 
     # -- counters and sampled signals: whole columns, through the shared builder --------
@@ -199,51 +216,29 @@ class CsvSource(MappedFileSource):
             return v, {}, self._fs
 
         return build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), read, block_s=self.block_s,
-                            origin=str(self.path))
+                            origin=str(self.path), notes=self._sampled_notes)
 
-    # -- the streamed part: analogue samples and edge lists of the imported file ----------
+    # -- the streamed part: analogue samples of the imported file ------------------------
     def _main_stream(self) -> Iterator:
         m = self.map
-        in_file = {n: t for n, t in m.edges.items() if not t.get("file")}
-        if not (m.analog_channels or in_file):
+        if not m.analog_channels:
             return
-        names = [t["column"] for t in m.analog_channels.values()] + [t["column"] for t in in_file.values()]
+        names = [t["column"] for t in m.analog_channels.values()]
         if self.time_column is not None:
             names.append(self.time_column)
-        analog = _AnalogBlocks(self, self._fs) if m.analog_channels else None
-        edges = {n: _EdgeBlocks(n, t, self.block_s) for n, t in in_file.items()}
-        check = _UniformTime(self, self._fs) if (m.analog_channels and self.time_column is not None
+        analog = _AnalogBlocks(self, self._fs)
+        check = _UniformTime(self, self._fs) if (self.time_column is not None
                                                  and "sample_rate_hz" not in m.csv) else None
         rows = 0
         for first_line, d in self.table.chunks(names):
             n = next(iter(d.values())).shape[0]
-            t_s = d[self.time_column] * self.time_scale - self.t_first_s if self.time_column is not None else None
             if check is not None:
-                check.feed(t_s, first_line)
-            out: list[CounterBlock | AnalogBlock | ToothBlock] = []
-            if analog is not None:
-                out += analog.feed(d, first_line)
-            for name, e in edges.items():
-                out += e.feed(d[in_file[name]["column"]], t_s, final=False)
+                check.feed(d[self.time_column] * self.time_scale - self.t_first_s, first_line)
             rows += n
-            yield from sorted(out, key=lambda b: b.time_s)
+            yield from analog.feed(d, first_line)
         if rows == 0:
             raise SourceError(f"{self.path}: the file holds no data rows")
-        out = analog.flush() if analog is not None else []
-        for e in edges.values():
-            out += e.feed(np.zeros(0), np.zeros(0), final=True)
-        yield from sorted(out, key=lambda b: b.time_s)
-
-    def _edge_file_stream(self, name: str, table: TextTable) -> Iterator:
-        t = self.map.edges[name]
-        e = _EdgeBlocks(name, t, self.block_s)
-        t0 = self.t_first_s if self.t_first_s is not None else None
-        for _, d in table.chunks([t["column"], self.time_column]):
-            time = d[self.time_column] * self.time_scale
-            if t0 is None:
-                t0 = float(time[0])
-            yield from e.feed(d[t["column"]], time - t0, final=False)
-        yield from e.feed(np.zeros(0), np.zeros(0), final=True)
+        yield from analog.flush()
 
 
 class _UniformTime:
@@ -300,7 +295,6 @@ class _AnalogBlocks:
         return out
 
     def _block(self, codes):
-        from ..recording.blocks import AnalogBlock
 
         b = AnalogBlock(self.chans, float(self.fs), self.first, np.ascontiguousarray(codes), self.first / self.fs)
         self.first += codes.shape[0]
@@ -312,54 +306,117 @@ class _AnalogBlocks:
         return [self._block(rows)] if rows.shape[0] else []
 
 
-class _EdgeBlocks:
-    """Rising (0 -> 1) changes of a logic analyser's level column -> tooth or counter blocks.
+class _EdgeList:
+    """One ``[edges.<name>]`` edge list, read whole (its transitions only), glitches dropped,
+    the edge polarity and the wheel decided, and cut into blocks.
 
-    Blocks cover windows ``[k block_s, (k + 1) block_s)`` of edge time, so they do not depend
-    on how the rows arrive; a window is handed out once a later row has been seen.
+    Blocks cover windows ``[k block_s, (k + 1) block_s)`` of edge time. ``notes`` says what
+    was decided and why (printed by ``import``), ``metadata`` the same for ``csv.edges``.
     """
 
-    def __init__(self, name: str, table: dict, block_s: float) -> None:
-        self.name, self.t, self.block_s = name, table, block_s
-        self.kind = table.get("kind", "teeth")
+    def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
+        self.name, self.t, self.block_s = name, table, src.block_s
+        where = f"edges.{name}"
+        origin = str(table_reader.path)
+        self.kind = table.get("kind", "cam" if name == "cam" else "teeth")
         self.timer_hz = float(table.get("timer_hz", 80e6))
         if not (self.timer_hz > 0 and math.isfinite(self.timer_hz)):
-            raise SourceError(f"mapping: edges.{name}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
-        self.falling = bool(table.get("falling", False))
-        self.prev_level: bool | None = None
-        self.pending = np.zeros(0)
-        self.recent = np.zeros(0)  # the last two edges handed out (for the gap of the next one)
-        self.count = 0
-
-    def feed(self, level: np.ndarray, t_s: np.ndarray, *, final: bool) -> list:
-        if level.size:
-            high = (level >= 0.5) if not self.falling else (level < 0.5)
-            prev = np.concatenate([[self.prev_level if self.prev_level is not None else high[0]], high[:-1]])
-            self.pending = np.concatenate([self.pending, t_s[high & ~prev]])
-            self.prev_level = bool(high[-1])
-        if final:
-            done = self.pending.size
-        elif t_s.size:
-            done = int(np.searchsorted(self.pending, math.floor(t_s[-1] / self.block_s) * self.block_s))
-        else:
-            done = 0
-        if done == 0:
-            return []
-        edges, self.pending = self.pending[:done], self.pending[done:]
-        k = np.floor(edges / self.block_s).astype(np.int64)
-        starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])
-        stops = np.concatenate([starts[1:], [edges.size]])
+            raise SourceError(f"mapping: {where}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
+        t_s, level = _read_transitions(src, table_reader, table["column"], where)
+        self.glitch_us = glitch_us_of(table, self.kind)
+        t_s, level, self.glitch_s = drop_glitches(t_s, level, self.glitch_us * 1e-6)
+        self.notes: list[str] = []
+        self.meta: dict = {"kind": self.kind, "glitch_us": self.glitch_us, "glitches_dropped": int(self.glitch_s.size)}
+        if self.glitch_us > 0:
+            self.notes.append(f"{where}: {self.glitch_s.size} glitches dropped (pulses or double edges narrower "
+                              f"than glitch_us = {self.glitch_us:g} us)")
+        rising, falling = t_s[level], t_s[~level]
         if self.kind == "teeth":
-            missing = int(self.t.get("missing", 2))
-            gap = find_gaps(np.concatenate([self.recent, edges]), missing)[self.recent.size:]
-        out: list[CounterBlock | ToothBlock] = []
-        for a, b in zip(starts.tolist(), stops.tolist()):
-            if self.kind == "teeth":
-                out.append(tooth_block(edges[a:b], gap[a:b], channel=self.name, teeth=int(self.t.get("teeth", 60)),
-                                       missing=missing, timer_hz=self.timer_hz, first_tooth=self.count + a))
-            else:
-                out.append(counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz,
-                                         first_edge=self.count + a))
-        self.count += edges.size
-        self.recent = np.concatenate([self.recent, edges])[-2:]
-        return out
+            self.falling = self._polarity(origin, where, rising, falling)
+        else:
+            self.falling = bool(table.get("falling", False))
+        self.edges = falling if self.falling else rising
+        self.meta["edge"] = "falling" if self.falling else "rising"
+        self.teeth = self.missing = 0
+        self.gap = np.zeros(self.edges.size, np.uint8)
+        if self.kind == "teeth":
+            self.teeth, self.missing = _wheel_of(origin, name, table, self.edges, section="edges")
+            self.meta["wheel"] = f"{self.teeth}-{self.missing}"
+            self.meta["wheel_from"] = "mapping" if "teeth" in table and "missing" in table else "detected"
+            self.notes.append(f"{where}: {self.teeth}-{self.missing} wheel ({self.meta['wheel_from']})")
+            self.gap = find_gaps(self.edges, self.missing)
+        if self.kind == "cam":
+            self.meta["edge_deg"] = table.get("edge_deg")
+            self.notes.append(f"{where}: cam, {self.edges.size} {self.meta['edge']} edges"
+                              + (f" at {table['edge_deg']:g} deg after the firing TDC of cylinder 1"
+                                 if "edge_deg" in table else " (no edge_deg: it cannot fix the cycle phase)"))
+
+    def _polarity(self, origin: str, where: str, rising: np.ndarray, falling: np.ndarray) -> bool:
+        """``falling`` as stated, else the edge whose gap is clean in more revolutions; a note
+        either way, suggesting the other edge when the used one loses most revolutions."""
+        missing = int(self.t["missing"]) if "missing" in self.t else None
+        quality = {}
+        for fall, e in ((False, rising), (True, falling)):
+            m = missing
+            if m is None:
+                guess = detect_wheel(e)
+                m = guess.missing if guess is not None else 2
+            quality[fall] = gap_quality(e, m)
+        word = {False: "rising", True: "falling"}
+        if "falling" in self.t:
+            fall = bool(self.t["falling"])
+            why = "stated (falling = " + ("true" if fall else "false") + ")"
+        else:
+            fall = quality[True][0] > quality[False][0]
+            why = "chosen"
+        self.meta["edge_from"] = "mapping" if "falling" in self.t else "the cleaner gap"
+        self.meta["clean_gap_revolutions"] = {word[f]: list(q) for f, q in quality.items()}
+        (c, n), (c2, n2) = quality[fall], quality[not fall]
+        note = (f"{where}: {word[fall]} edges {why}: {c} of {n} revolutions with a clean gap "
+                f"({word[not fall]} edges: {c2} of {n2})")
+        if c < 0.5 * n and c2 > c:
+            note += f"; the {word[not fall]} edges are cleaner: try falling = {'true' if not fall else 'false'}"
+        self.notes.append(note)
+        return fall
+
+    def blocks(self) -> Iterator:
+        """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
+        edges = self.edges
+        topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
+        out: list = [Marker(float(g), "glitch", f"edges.{self.name}: transitions narrower than "
+                            f"{self.glitch_us:g} us dropped", topic, {"glitch_us": f"{self.glitch_us:g}"})
+                     for g in self.glitch_s]
+        if edges.size:
+            k = np.floor(edges / self.block_s).astype(np.int64)
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])
+            stops = np.concatenate([starts[1:], [edges.size]])
+            for a, b in zip(starts.tolist(), stops.tolist()):
+                if self.kind == "teeth":
+                    out.append(tooth_block(edges[a:b], self.gap[a:b], channel=self.name, teeth=self.teeth,
+                                           missing=self.missing, timer_hz=self.timer_hz, first_tooth=a))
+                else:
+                    out.append(counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz,
+                                             first_edge=a))
+        out.sort(key=lambda blk: blk.time_s)
+        yield from out
+
+
+def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s, level)`` of every change of a 0/1 level column (times from the imported file's
+    first row, ``level`` the level after it); the first row sets the level before."""
+    times, levels = [], []
+    prev: bool | None = None
+    rows = 0
+    for _, d in table.chunks([column, src.time_column]):
+        high = d[column] >= 0.5
+        if not high.size:
+            continue
+        rows += high.size
+        before = np.concatenate([[high[0] if prev is None else prev], high[:-1]])
+        change = high != before
+        times.append(d[src.time_column][change] * src.time_scale - src.t_first_s)
+        levels.append(high[change])
+        prev = bool(high[-1])
+    if rows == 0:
+        raise SourceError(f"{table.path}: {where}: the file holds no data rows")
+    return np.concatenate(times), np.concatenate(levels)

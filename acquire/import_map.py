@@ -33,6 +33,11 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     high = 0.5
     teeth = 60                     # omit teeth/missing: detected from the edge periods
     missing = 2
+    glitch_us = 10.0               # narrower pulses and double edges are dropped, counted
+
+    [sampled.cam]                  # a cam signal (half-moon or one tooth) -> /raw/encoder/cam
+    column = "Cam"                 # (edge lists: [edges.cam], the same keys)
+    edge_deg = 100.0               # its edge lies 100 deg after the firing TDC of cylinder 1
 """
 
 from __future__ import annotations
@@ -47,16 +52,19 @@ from pathlib import Path
 import numpy as np
 
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
-from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, ToothBlock
+from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from .sampled_edges import (
+    GLITCH_US,
     counter_block,
     detect_wheel,
+    drop_glitches,
     extract_edges,
     extract_edges_auto,
     find_gaps,
     merge_split_teeth,
     tooth_block,
+    transitions,
 )
 from .sources import Option, Source, SourceError
 
@@ -70,7 +78,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
-           "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS"]
+           "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
+           "glitch_us_of", "cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "operating_point")
@@ -83,10 +92,13 @@ _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_ste
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
-_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling"}
+_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling", "glitch_us", "edge_deg"}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
                                "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s",
-                               "merge_split_teeth"}
+                               "merge_split_teeth", "glitch_us", "edge_deg"}
+#: What to check when a wheel of a sampled signal or of an edge list does not fit its data.
+SAMPLED_ADVICE = "check the thresholds (low/high, or auto_level/auto_hysteresis), falling and glitch_us"
+EDGE_LIST_ADVICE = "check falling (the other edge may give the clean gap) and glitch_us"
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
 
 
@@ -135,12 +147,17 @@ class MappedFileSource(Source):
         """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth
         wheel (``[edges.*]`` of kind teeth), else an encoder (its counters or sampled / edge
         tracks); None without a crank signal."""
-        tables = [*self.map.sampled.values(), *self.map.edges.values()]
+        tables = [t for t in (*self.map.sampled.values(), *self.map.edges.values()) if t.get("kind") != "cam"]
         if any(t.get("kind", "teeth") == "teeth" for t in self.map.sampled.values()):
             return RecordingKind.SAMPLED_WHEEL
         if any(t.get("kind", "teeth") == "teeth" for t in self.map.edges.values()):
             return RecordingKind.TOOTH_WHEEL
         return RecordingKind.ENCODER if self.map.counters or tables else None
+
+    def notes(self) -> list[str]:
+        """What the import decided or found on the way (glitches dropped from sampled signals,
+        known once the blocks are made), one line each; printed by ``import``."""
+        return list(getattr(self, "_sampled_notes", []))
 
     @classmethod
     def from_options(cls, path: str | Path, *, mapping: str | Path | None = None,
@@ -222,24 +239,67 @@ def load_map(path: str | Path) -> ImportMap:
         m.analog_channels[role] = t
     for name, t in data.get("sampled", {}).items():
         _check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
-        kind = t.get("kind", "teeth")
-        if kind not in ("teeth", "encoder") or (kind == "encoder" and name not in ("rev", "deg")):
-            raise SourceError(f"mapping: sampled.{name}: kind must be 'teeth', or 'encoder' "
-                              "with the name rev or deg")
+        if name == "cam":
+            t.setdefault("kind", "cam")
+        _check_kind(f"sampled.{name}", name, t)
         _check_sampled(name, t)
         m.sampled[name] = t
     for name, t in data.get("edges", {}).items():
         _check_keys(f"edges.{name}", t, _EDGE_KEYS)
-        kind = t.get("kind", "teeth")
-        if kind not in ("teeth", "encoder") or (kind == "encoder" and name not in ("rev", "deg")):
-            raise SourceError(f"mapping: edges.{name}: kind must be 'teeth', or 'encoder' "
-                              "with the name rev or deg")
+        if name == "cam":
+            t.setdefault("kind", "cam")
+        _check_kind(f"edges.{name}", name, t)
+        _check_wheel(f"edges.{name}", t)
+        if "falling" in t and not isinstance(t["falling"], bool):
+            raise SourceError(f"mapping: edges.{name}.falling = {t['falling']!r}; it must be true or false")
         if "column" not in t:
             raise SourceError(f"mapping: edges.{name} needs column (the 0/1 level column of the edge list)")
         m.edges[name] = t
     if not (m.counters or m.analog_channels or m.sampled or m.edges):
         raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels, sampled or edges)")
     return m
+
+
+def _check_kind(where, name, t):
+    """``kind``: teeth, encoder (named rev or deg) or cam (named cam); ``glitch_us`` >= 0 and
+    ``edge_deg`` (cam only) in 0 .. 720."""
+    kind = t.get("kind", "teeth")
+    if kind not in ("teeth", "encoder", "cam") or (kind == "encoder" and name not in ("rev", "deg")) or (
+            kind == "cam" and name != "cam"):
+        raise SourceError(f"mapping: {where}: kind must be 'teeth', 'encoder' with the name rev or deg, "
+                          "or 'cam' with the name cam")
+    if "glitch_us" in t:
+        _number(where, t, "glitch_us", -1e-300, math.inf, "a width >= 0 us (0: no glitch filter)")
+    if "edge_deg" in t:
+        if kind != "cam":
+            raise SourceError(f"mapping: {where}.edge_deg applies to a cam signal ([{where.split('.')[0]}.cam])")
+        _number(where, t, "edge_deg", -1e-300, 720.0, "a crank angle from 0 to 720 deg (the cam edge after the "
+                "firing TDC of cylinder 1)")
+
+
+def _check_wheel(where, t):
+    for key in ("teeth", "missing"):
+        if key in t and (isinstance(t[key], bool) or not isinstance(t[key], int)):
+            raise SourceError(f"mapping: {where}.{key} = {t[key]!r}; it must be an integer")
+    if "teeth" in t and "missing" in t and not (t["teeth"] >= 8 and 1 <= t["missing"] <= t["teeth"] // 4):
+        raise SourceError(f"mapping: {where}: teeth = {t['teeth']}, missing = {t['missing']} is not a wheel "
+                          "with a missing-tooth gap (need teeth >= 8 and 1 <= missing <= teeth / 4)")
+
+
+def glitch_us_of(table: dict, kind: str) -> float:
+    """The glitch width of a mapped tooth, cam or encoder signal, us: ``glitch_us``, else
+    :data:`~crankpress.acquire.sampled_edges.GLITCH_US` for teeth and cams and 0 (off) for
+    encoder trains, whose pitch (up to thousands of marks a revolution) the mapping does not say."""
+    if "glitch_us" in table:
+        return float(table["glitch_us"])
+    return 0.0 if kind == "encoder" else float(GLITCH_US)
+
+
+def cam_metadata(name: str, table: dict, falling: bool) -> dict:
+    """``sensors.cam`` of a recording with a cam signal: its channel (``/raw/encoder/<name>``),
+    the edge used and ``edge_deg``, the crank angle of that edge after the firing TDC of
+    cylinder 1 (None when the mapping does not say it), which processing reads to fix the phase."""
+    return {"channel": name, "edge": "falling" if falling else "rising", "edge_deg": table.get("edge_deg")}
 
 
 def _number(where, t, key, lo=-math.inf, hi=math.inf, what="a number"):
@@ -277,35 +337,40 @@ def _check_sampled(name, t):
     if "merge_split_teeth" in t and not isinstance(t["merge_split_teeth"], bool):
         raise SourceError(f"mapping: {where}.merge_split_teeth = {t['merge_split_teeth']!r}; it must be "
                           "true or false")
-    for key in ("teeth", "missing"):
-        if key in t and (isinstance(t[key], bool) or not isinstance(t[key], int)):
-            raise SourceError(f"mapping: {where}.{key} = {t[key]!r}; it must be an integer")
-    if "teeth" in t and "missing" in t and not (t["teeth"] >= 8 and 1 <= t["missing"] <= t["teeth"] // 4):
-        raise SourceError(f"mapping: {where}: teeth = {t['teeth']}, missing = {t['missing']} is not a wheel "
-                          "with a missing-tooth gap (need teeth >= 8 and 1 <= missing <= teeth / 4)")
+    _check_wheel(where, t)
 
 
 def _sampled_edges(origin, name, t, v, fs):
-    """Edge times of a sampled channel: fixed thresholds, or automatic ones."""
+    """Edge times of a sampled channel (fixed thresholds, or automatic ones) of its polarity,
+    with its glitches dropped (:func:`~crankpress.acquire.sampled_edges.drop_glitches` on the
+    rising and falling edges together): ``(edges, glitch times, glitch width in us)``."""
+    def extract(falling):
+        if "low" in t:
+            return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
+        return extract_edges_auto(v, fs, level_fraction=float(t.get("auto_level", 0.5)),
+                                  hysteresis=float(t.get("auto_hysteresis", 0.1)),
+                                  window_s=float(t.get("auto_window_s", 0.05)), falling=falling)
+
     falling = bool(t.get("falling", False))
-    if "low" in t:
-        return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
-    return extract_edges_auto(v, fs, level_fraction=float(t.get("auto_level", 0.5)),
-                              hysteresis=float(t.get("auto_hysteresis", 0.1)),
-                              window_s=float(t.get("auto_window_s", 0.05)), falling=falling)
+    width_us = glitch_us_of(t, t.get("kind", "teeth"))
+    if width_us <= 0:
+        return extract(falling), np.zeros(0), width_us
+    kept, level, glitches = drop_glitches(*transitions(extract(False), extract(True)), width_us * 1e-6)
+    return (kept[~level] if falling else kept[level]), glitches, width_us
 
 
-def _wheel_of(origin, name, t, edges):
-    """``(teeth, missing)`` of a sampled wheel: from the mapping, checked against the data,
-    or detected from the edge periods when the mapping omits them."""
-    where = f"sampled.{name}"
+def _wheel_of(origin, name, t, edges, section="sampled"):
+    """``(teeth, missing)`` of a wheel (``[sampled.<name>]`` or ``[edges.<name>]``, the
+    ``section``): from the mapping, checked against the data, or detected from the edge
+    periods when the mapping omits them."""
+    where = f"{section}.{name}"
+    advice = SAMPLED_ADVICE if section == "sampled" else EDGE_LIST_ADVICE
     guess = detect_wheel(edges)
     given = ("teeth" in t, "missing" in t)
     if not all(given):
         if guess is None:
             raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular missing-tooth gap, "
-                              "so the wheel cannot be detected; give teeth and missing in the mapping, or "
-                              "check the thresholds (low/high, or auto_level/auto_hysteresis) and falling")
+                              f"so the wheel cannot be detected; give teeth and missing in the mapping, or {advice}")
         teeth = int(t.get("teeth", guess.teeth))
         missing = int(t.get("missing", teeth - guess.edges_per_rev))
     else:
@@ -314,7 +379,7 @@ def _wheel_of(origin, name, t, edges):
             guess.teeth == teeth and abs(guess.missing - missing) <= 1):
         raise SourceError(f"{origin}: {where}: {guess.describe()}; the mapping says {teeth}-{missing}. "
                           f"Set teeth = {guess.teeth} and missing = {guess.missing} (or omit both to use "
-                          "the detected wheel), or check the thresholds and falling")
+                          f"the detected wheel), or {advice}")
     if not (teeth >= 8 and 1 <= missing <= teeth // 4):
         raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
                           "and missing in the mapping")
@@ -329,8 +394,10 @@ def _prop(table, props, key, default):
     return default
 
 
-def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file") -> list:
-    """Raw blocks of every mapped channel, sorted by time.
+def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file",
+                 notes: list | None = None) -> list:
+    """Raw blocks of every mapped channel, sorted by time (with a ``glitch`` Marker for each
+    glitch dropped from a sampled signal).
 
     Parameters
     ----------
@@ -340,6 +407,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         raises :class:`SourceError` when the channel is absent.
     block_s : float
         Data per block, s.
+    notes : list, optional
+        Gets a line per sampled signal: the glitches dropped.
     """
     out: list[CounterBlock | AnalogBlock | ToothBlock] = []
     for tr in place_counters(m, read, origin=origin).trains:
@@ -375,8 +444,14 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         if not (fs > 0 and math.isfinite(fs)):
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
                               "wf_increment or a time column)")
-        edges = _sampled_edges(origin, name, t, v, fs)
+        edges, glitches, width_us = _sampled_edges(origin, name, t, v, fs)
         kind = t.get("kind", "teeth")
+        topic = f"/raw/{'teeth' if kind == 'teeth' else 'encoder'}/{name}"
+        out.extend(Marker(float(g), "glitch", f"sampled.{name}: transitions narrower than {width_us:g} us dropped",
+                          topic, {"glitch_us": f"{width_us:g}"}) for g in glitches)
+        if width_us > 0 and notes is not None:
+            notes.append(f"sampled.{name}: {glitches.size} glitches dropped (pulses or double edges narrower "
+                         f"than glitch_us = {width_us:g} us)")
         if kind == "teeth" and t.get("merge_split_teeth", True):
             edges, _ = merge_split_teeth(edges)
         teeth, missing = _wheel_of(origin, name, t, edges) if kind == "teeth" else (0, 0)

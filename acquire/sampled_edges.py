@@ -14,7 +14,9 @@ counter and CAN paths produce (ticks of a stated timebase), so processing is unc
 :func:`extract_edges_auto` derives the thresholds from the signal's running range
 instead (an inductive pickup's amplitude follows the speed), :func:`detect_wheel` finds
 teeth and missing teeth from the edge periods and :func:`merge_split_teeth` joins the two
-edges of a split tooth beside the gap.
+edges of a split tooth beside the gap. :func:`drop_glitches` removes the transitions of
+pulses and dips too narrow to be a tooth (double edges) and counts them, and
+:func:`gap_quality` counts the revolutions whose gap is clean, to choose the edge polarity.
 
 The kernels carry their state between calls (``state`` in, state out), so a long
 recording can be processed in chunks with the same result as in one piece.
@@ -31,7 +33,18 @@ from numpy.typing import ArrayLike
 from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
-           "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth"]
+           "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth", "drop_glitches", "transitions",
+           "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US"]
+
+#: The highest crank speed a recorded engine is taken to reach, rpm, and the most teeth a crank
+#: wheel has: together the shortest plausible tooth period, 60 / (20000 * 60) s = 50 us.
+PLAUSIBLE_MAX_RPM = 20_000.0
+PLAUSIBLE_MAX_TEETH = 60
+#: A level held for less than this fraction of the shortest plausible tooth period is a glitch
+#: (a tooth's pulse and the space after it each last about half a period).
+GLITCH_FRACTION = 0.2
+#: The default glitch width of tooth and cam signals, us: 0.2 x 50 us = 10 us.
+GLITCH_US = GLITCH_FRACTION * 60.0 / (PLAUSIBLE_MAX_RPM * PLAUSIBLE_MAX_TEETH) * 1e6
 
 # state vector: armed, pending crossing position (-1: none), previous sample, samples seen
 _ARMED, _PENDING, _PREV, _SEEN = 0, 1, 2, 3
@@ -396,3 +409,98 @@ def counter_block(t_s: ArrayLike, *, channel: str = "deg", timebase_hz: float = 
     return CounterBlock(channel, CounterKind.EDGE_TIMESTAMP, float(timebase_hz), int(bits),
                         int(first_edge), _ticks(t, timebase_hz, bits),
                         float(t[0]) if t.size else 0.0)
+
+
+def transitions(rising_s: ArrayLike, falling_s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Rising and falling edge times merged into one transition list: ``(t_s, level)``,
+    ``level`` (bool) the level after each transition, in time order."""
+    r, f = np.asarray(rising_s, dtype=np.float64), np.asarray(falling_s, dtype=np.float64)
+    t = np.concatenate([r, f])
+    order = np.argsort(t, kind="stable")
+    return t[order], np.concatenate([np.ones(r.size, bool), np.zeros(f.size, bool)])[order]
+
+
+def drop_glitches(t_s: ArrayLike, level: ArrayLike, width_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The transitions of a two-level signal without its glitches.
+
+    A glitch is a burst of transitions each less than ``width_s`` after the one before: a
+    pulse or a dip narrower than ``width_s``, or a double edge (an edge that bounces). A
+    burst that leaves the level as it found it (an even number of transitions) is dropped
+    whole; one that changes it keeps its first transition, so the edge is timed where it
+    began. Nothing else is changed.
+
+    Parameters
+    ----------
+    t_s : array_like (n,)
+        Transition times, s, increasing.
+    level : array_like of bool (n,)
+        The level after each transition (alternating).
+    width_s : float
+        The glitch width, s; 0 keeps everything.
+
+    Returns
+    -------
+    t_s, level : ndarray (m,)
+        The kept transitions.
+    glitch_s : ndarray (k,)
+        Time of the first transition of each glitch (one per burst), s.
+
+    Examples
+    --------
+    A pulse at 1 ms with a 3 us bounce at its rising edge, and a 2 us spike at 2 ms:
+
+    >>> t = np.array([1e-3, 1.0015e-3, 1.003e-3, 1.5e-3, 2e-3, 2.002e-3])
+    >>> kept, lv, glitches = drop_glitches(t, [1, 0, 1, 0, 1, 0], 10e-6)
+    >>> kept, lv, glitches
+    (array([0.001 , 0.0015]), array([ True, False]), array([0.001, 0.002]))
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    lv = np.asarray(level, dtype=bool)
+    if t.shape != lv.shape:
+        raise ValueError(f"t_s has shape {t.shape}, level {lv.shape}")
+    if t.size == 0 or not width_s > 0:
+        return t, lv, np.zeros(0)
+    start = np.concatenate([[True], np.diff(t) >= width_s])
+    starts = np.flatnonzero(start)
+    size = np.diff(np.concatenate([starts, [t.size]]))
+    keep = starts[size % 2 == 1]
+    return t[keep], lv[keep], t[starts[size > 1]]
+
+
+def gap_quality(t_s: ArrayLike, missing: int, tolerance: float = 1.5,
+                gap_tolerance: float = 5.0 / 3.0) -> tuple[int, int]:
+    """``(clean, revolutions)``: of the complete revolutions between gaps in the edge times,
+    how many have a clean gap.
+
+    A revolution is clean when it holds the most common number of edges and the ratio of
+    each period to the one before lies within ``tolerance`` of its expected value (1,
+    ``missing + 1`` into the first tooth after the gap, ``1 / (missing + 1)`` after it), and
+    within ``gap_tolerance`` at the gap and the teeth beside it; the same rule the
+    synchronisation applies, so it tells which edge of a wheel's teeth gives the usable
+    revolutions. Gaps are found as in :func:`detect_wheel`.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.size < 16:
+        return 0, 0
+    p = np.diff(t)
+    gaps = np.flatnonzero(p > 1.4 * _neighbour_pitch(p))  # period i ends at edge i + 1, tooth 0
+    if gaps.size < 2:
+        return 0, 0
+    counts = np.diff(gaps)
+    vals, freq = np.unique(counts, return_counts=True)
+    edges = int(vals[np.argmax(freq)])
+    q = np.concatenate([[1.0], p[1:] / p[:-1]])  # ratio of period i to period i - 1
+    expect = np.ones(p.size)
+    expect[gaps] = missing + 1.0
+    after = gaps + 1
+    expect[after[after < p.size]] = 1.0 / (missing + 1.0)
+    tol = np.full(p.size, float(tolerance))
+    for k in (-1, 0, 1):
+        i = gaps + k
+        tol[i[(i >= 0) & (i < p.size)]] = max(tolerance, gap_tolerance)
+    bad = np.abs(np.log(q / expect)) > np.log(tol)
+    bad[0] = False
+    clean = 0
+    for a, b, n in zip(gaps[:-1], gaps[1:], counts):  # periods a+1 .. b: the revolution and its closing gap
+        clean += int(n == edges and not bad[a + 1:b + 1].any())
+    return clean, int(counts.size)

@@ -202,4 +202,6 @@ class TdmsSource(MappedFileSource):
                 "sensors": sensors}
 
     def blocks(self) -> Iterator:
-        yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path))
+        self._sampled_notes: list[str] = []
+        yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path),
+                                notes=self._sampled_notes)

@@ -334,6 +334,9 @@ def run_import(args: argparse.Namespace) -> int:
     for name, count in sorted(summary.counts.items()):
         print(f"  {name:<16} {count:>7} blocks")
     _print_stream_counts(source)
+    notes = getattr(source, "notes", None)  # what a mapped file's import decided (edge lists, glitches)
+    for line in notes() if callable(notes) else ():
+        print("  " + line)
     print(f"next: crankpress info {args.output}")
     return 0
 
