@@ -34,7 +34,10 @@ class CyclesConfig:
     min_contrast_bar : float
         Least mean firing-minus-gas-exchange pressure per cylinder for the TDC decision.
     phase_deg : float or None
-        Force the trigger phase (0 or 360) instead of detecting it (e.g. from a cam signal).
+        Force the trigger phase (0 or 360) instead of detecting it.
+    phase_from : {"pressure", "cam"}
+        Who decides the phase when ``phase_deg`` is None: the pressure (:mod:`.phase`), or a
+        cam signal (:mod:`.cam`): the stage then waits until the chain sets ``phase_deg``.
     cylinders : tuple of int or None
         Engine cylinders (1-based) of the pressure columns, in column order: the indicated
         ones (e.g. ``(1, 3)``); None = every cylinder of ``firing_tdc_deg``.
@@ -56,6 +59,7 @@ class CyclesConfig:
     peg_half_width_deg: float = 2.5
     min_contrast_bar: float = 1.0
     phase_deg: float | None = None
+    phase_from: str = "pressure"
     cylinders: tuple | None = None
     pegging_method: str = "auto"
     polytropic_n: float | None = 1.32

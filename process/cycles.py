@@ -281,7 +281,9 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
     if not state.next_k:
         if fine.length == 0:
             return state, CyclesOut()
-        phase = state.phase_deg if state.phase_deg is not None else detect_phase(state)
+        phase = state.phase_deg
+        if phase is None and state.config.phase_from == "pressure":
+            phase = detect_phase(state)
         if phase is None:
             return state, CyclesOut()
         state = _start(state, phase)

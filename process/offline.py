@@ -25,6 +25,7 @@ from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .calibration import EncoderCalibration
+from .cam import cam_from_metadata
 from .coalesce import AnalogRun, coalesce
 from .derived import pressure_provenance, write_derived
 from .pipeline import PipelineConfig, run
@@ -65,8 +66,8 @@ class ProcessSummary:
 
 
 def raw_topics(info: RecordingInfo) -> list[str]:
-    """The raw topics the chain reads from a recording (its encoder or its one tooth wheel,
-    and the ADC).
+    """The raw topics the chain reads from a recording (its encoder, or its one tooth wheel
+    and its cam, and the ADC).
 
     Raises
     ------
@@ -78,6 +79,8 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     teeth = list(info.tooth_topics)
     if len(teeth) > 1:
         raise ValueError(f"{info.name}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
+    cam = cam_from_metadata(info.metadata)
+    teeth += [f"/raw/encoder/{cam.channel}"] if cam is not None else []
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 

@@ -47,6 +47,7 @@ from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_f
 from ..recording import blocks as B
 from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, RecordingInfo
 from .calibration import EncoderCalibration
+from .cam import CamConfig, CamState, cam_edges, cam_from_metadata, cam_phase_deg, cam_revolutions
 from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
@@ -114,6 +115,9 @@ class PipelineConfig:
     manifold : bool
         Whether the manifold channel ``p_man`` is read (set by :meth:`with_channels`; only
         for ``pegging_method`` "auto" or "manifold").
+    cam : CamConfig or None
+        Tooth path: the recording's cam signal (:mod:`.cam`), which then decides the cycle
+        phase (the firing TDC) instead of the pressure; None = no cam.
 
     ``pressure`` and ``cycles``, when given, are used as they are; otherwise
     :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
@@ -137,6 +141,7 @@ class PipelineConfig:
     intake_bdc_bar: float = 1.0
     cylinders: tuple | None = None
     manifold: bool = True
+    cam: CamConfig | None = None
 
     @classmethod
     def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None,
@@ -182,7 +187,8 @@ class PipelineConfig:
             "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
-            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
+            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap,
+                          cam=cam_from_metadata(info.metadata))
         fields.update(overrides)
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:
@@ -241,7 +247,8 @@ class PipelineConfig:
             return self.cycles
         return CyclesConfig(firing_tdc_deg=self.firing_tdc_deg, pegging_method=self.pegging_method,
                             polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
-                            geometry=self.geometry, cylinders=self.cylinders)
+                            geometry=self.geometry, cylinders=self.cylinders,
+                            phase_from="cam" if self.kind == "teeth" and self.cam is not None else "pressure")
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -305,6 +312,7 @@ class PipelineState:
     reported_excluded: int = 0
     teeth: TeethState | None = None
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
+    cam: CamState | None = None  # tooth path with a cam: its edges until the phase is decided
 
 
 def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
@@ -321,7 +329,8 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
         if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
-        return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles)
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles,
+                             cam=CamState() if cfg.cam is not None else None)
     cal = cfg.encoder_calibration()
     ppr = cal.ppr if cal is not None else 360
     marks = _marks_in_frame(cal, ppr, cfg.index_angle_deg)
@@ -342,9 +351,29 @@ def _marks_in_frame(calibration: EncoderCalibration | None, ppr: int, index_deg:
 
 
 def _phase(state: PipelineState) -> float | None:
-    if state.cycles is None:
-        return 0.0  # without pressure the trigger is taken as the firing TDC
+    if state.cycles is None:  # without pressure: the cam's phase, else the trigger is taken as the firing TDC
+        return state.cam.phase_deg if state.cam is not None else 0.0
     return state.cycles.phase_deg
+
+
+def _cam_step(state: PipelineState, block: B.CounterBlock | None = None,
+              revs: Revolutions | None = None) -> PipelineState:
+    """Feed the cam's edges or the tooth path's revolutions to the cam (:mod:`.cam`); once it
+    decides the phase, hand it to the cycle stage."""
+    cam = state.cam
+    assert cam is not None and state.config.cam is not None  # called only with a cam
+    if cam.phase_deg is not None:
+        return state
+    if block is not None:
+        cam = cam_edges(cam, block)
+    if revs is not None:
+        cam = cam_revolutions(cam, revs)
+    if state.kin is not None and state.teeth is not None and state.teeth.timer_hz is not None:
+        cam = cam_phase_deg(cam, state.config.cam, state.kin.mark_deg, state.teeth.timer_hz)
+    state = evolve(state, cam=cam)
+    if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
+        state = evolve(state, cycles=evolve(state.cycles, phase_deg=cam.phase_deg))
+    return state
 
 
 def _kinematics_block(grid: CrankGrid, offset_deg: float) -> B.Kinematics:
@@ -392,6 +421,12 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
                 return state, out
         elif isinstance(block, (B.AnalogBlock, AnalogRun)):
             grids, item = [], block
+        elif (isinstance(block, B.CounterBlock) and state.cam is not None and state.config.cam is not None
+              and block.channel == state.config.cam.channel):
+            state = _cam_step(state, block=block)
+            if state.held:
+                state = _release_kinematics(state, [], out)
+            return state, out
         else:
             return state, out
     elif isinstance(block, B.CounterBlock):
@@ -457,7 +492,10 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
     revs = on_adc_time_base(revs, origin or 0)
     assert kin is not None  # started at the first ToothBlock above
     kin, grids = kinematics_step(kin, revs)
-    return evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin), revs, grids
+    state = evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin)
+    if state.cam is not None:
+        state = _cam_step(state, revs=revs)
+    return state, revs, grids
 
 
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
@@ -472,13 +510,18 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=c_state)
         _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
-        if state.config.kind == "encoder" or (state.pressure is not None and state.pressure.col):
+        cam = " (no cam edge inside a valid revolution)" if state.cam is not None else ""
+        if state.config.kind == "encoder" or state.cycles is None or (state.pressure is not None
+                                                                       and state.pressure.col):
             # (no samples at all: a wheel alone)
             out.append(B.Marker(0.0, "no_firing_tdc",
-                                "the firing TDC was never decided; kinematics left in the trigger frame",
+                                f"the firing TDC was never decided{cam}; kinematics left in the trigger frame",
                                 "/derived/kinematics"))
-        assert state.cycles is not None  # _phase is None only with the cycle stage
-        state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
+        if state.cycles is not None:
+            state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
+        else:
+            assert state.cam is not None  # _phase is None without the cycle stage only while the cam waits
+            state = evolve(state, cam=evolve(state.cam, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out
 
