@@ -331,6 +331,7 @@ class _EdgeList:
             self.notes.append(f"{where}: {self.glitch_s.size} glitches dropped (pulses or double edges narrower "
                               f"than glitch_us = {self.glitch_us:g} us)")
         rising, falling = t_s[level], t_s[~level]
+        self._suggest = ""
         if self.kind == "teeth":
             self.falling = self._polarity(origin, where, rising, falling)
         else:
@@ -340,7 +341,10 @@ class _EdgeList:
         self.teeth = self.missing = 0
         self.gap = np.zeros(self.edges.size, np.uint8)
         if self.kind == "teeth":
-            self.teeth, self.missing = _wheel_of(origin, name, table, self.edges, section="edges")
+            try:
+                self.teeth, self.missing = _wheel_of(origin, name, table, self.edges, section="edges")
+            except SourceError as e:
+                raise SourceError(f"{e} ({self._suggest})" if self._suggest else str(e)) from None
             self.meta["wheel"] = f"{self.teeth}-{self.missing}"
             self.meta["wheel_from"] = "mapping" if "teeth" in table and "missing" in table else "detected"
             self.notes.append(f"{where}: {self.teeth}-{self.missing} wheel ({self.meta['wheel_from']})")
@@ -374,7 +378,10 @@ class _EdgeList:
         (c, n), (c2, n2) = quality[fall], quality[not fall]
         note = (f"{where}: {word[fall]} edges {why}: {c} of {n} revolutions with a clean gap "
                 f"({word[not fall]} edges: {c2} of {n2})")
+        self._suggest = ""
         if c < 0.5 * n and c2 > c:
+            self._suggest = (f"the {word[not fall]} edges give a clean gap in {c2} of {n2} revolutions, the "
+                             f"{word[fall]} edges in {c} of {n}: try falling = {'true' if not fall else 'false'}")
             note += f"; the {word[not fall]} edges are cleaner: try falling = {'true' if not fall else 'false'}"
         self.notes.append(note)
         return fall

@@ -324,8 +324,11 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     vals, freq = np.unique(counts, return_counts=True)
     edges = int(vals[np.argmax(freq)])
     share = float(freq.max() / counts.size)
-    pitch = np.array([np.median(p[a + 1:b]) for a, b in zip(gaps[:-1], gaps[1:])])
-    teeth = int(np.round(np.median(rev_t / pitch)))
+    ok = counts > 1  # a "revolution" of one period between two gaps has no pitch (a late edge beside the gap)
+    if not ok.any():
+        return None
+    pitch = np.array([np.median(p[a + 1:b]) for a, b in zip(gaps[:-1][ok], gaps[1:][ok])])
+    teeth = int(np.round(np.median(rev_t[ok] / pitch)))
     gap_rev = p[gaps[1:]] / nb[gaps[1:]]  # the gap closing each revolution, in pitches
     gap_pitches = float(np.median(gap_rev[counts == edges]))
     more = counts == edges + 1

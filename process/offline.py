@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
-from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
+from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo, RecordingKind
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .calibration import EncoderCalibration
@@ -35,6 +35,17 @@ if TYPE_CHECKING:
     from ..recording.reader import Recording
 
 RAW_TOPICS = [*ENCODER_TOPICS, ADC_TOPIC]
+#: What to change when a tooth wheel's revolutions are excluded, by what the recording is
+#: (what applies to its source: thresholds only where edges were found in samples).
+EXCLUSION_ADVICE = {
+    RecordingKind.SAMPLED_WHEEL: "for a sampled signal, check the thresholds (low/high, or auto_level/"
+                                 "auto_hysteresis: raise them against noise, lower them for a small tooth), "
+                                 "falling, glitch_us and teeth/missing in the mapping",
+    RecordingKind.TOOTH_WHEEL: "for an edge list, check falling (the other edge of the teeth may give the clean "
+                               "gap), glitch_us (double edges, narrow pulses) and teeth/missing in the mapping",
+    RecordingKind.CAN_FRAMES: "for a CAN tooth stream, check the device's fault flags and the frames lost or "
+                              "repeated (crankpress info, /events) and the wheel it reports",
+}
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 
@@ -53,16 +64,27 @@ class ProcessSummary:
     imep_net_bar: list = field(default_factory=list)
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
     engine: str = ""  # the engine used and its one source (describe_engine)
+    advice: str = ""  # what to change for this source when revolutions are excluded (exclusion_advice)
+    warnings: list = field(default_factory=list)  # markers of the whole run (no_revolution, no_firing_tdc)
 
     def add(self, d: B.Block) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
         name = type(d).__name__
         self.counts[name] = self.counts.get(name, 0) + 1
         if isinstance(d, B.Marker):
-            (self.excluded_revolutions if d.kind == "excluded_revolution" else self.skipped_cycles).append(d.detail)
+            if d.kind in ("no_revolution", "no_firing_tdc"):
+                self.warnings.append(d.detail)
+            else:
+                (self.excluded_revolutions if d.kind == "excluded_revolution" else self.skipped_cycles).append(
+                    d.detail)
         elif isinstance(d, B.CycleMetrics):
             self.pmax_bar.append(d.pmax_bar)
             self.imep_net_bar.append(d.imep_net_bar)
+
+
+def exclusion_advice(info: RecordingInfo) -> str:
+    """What to change when revolutions of ``info``'s recording are excluded (empty for an encoder)."""
+    return EXCLUSION_ADVICE.get(info.kind, "") if info.kind is not None else ""
 
 
 def raw_topics(info: RecordingInfo) -> list[str]:
@@ -180,7 +202,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
     t0_ns, t1_ns = rec.time_range_ns()
     total = (t1_ns - t0_ns) / 1e9
-    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note))
+    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
@@ -281,8 +303,12 @@ def format_summary(s: ProcessSummary) -> str:
         p, imep = np.array(s.pmax_bar), np.array(s.imep_net_bar)
         lines.append(f"  Pmax {p.mean():.2f} bar (COV {100 * p.std() / p.mean():.1f} %), "
                      f"net IMEP {imep.mean():.3f} bar (COV {100 * imep.std() / imep.mean():.2f} %)")
+    for w in s.warnings:
+        lines.append(f"  warning: {w}" + (f"; {s.advice}" if s.advice and "synchronised" in w else ""))
     if s.excluded_revolutions:
         lines.append(f"  {len(s.excluded_revolutions)} revolutions excluded, e.g. {s.excluded_revolutions[0]}")
+        if s.advice:
+            lines.append(f"  ({s.advice})")
     if s.skipped_cycles:
         lines.append(f"  {len(s.skipped_cycles)} cylinder-cycles skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")

@@ -54,7 +54,7 @@ from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
-from .pressure import PressureConfig, PressureState, pressure_init, pressure_step
+from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
 from .revolutions import Revolutions, RevolutionState, revolutions_step
 from .state import evolve
 from .teeth import TeethState, teeth_init, teeth_step
@@ -356,10 +356,10 @@ def _phase(state: PipelineState) -> float | None:
     return state.cycles.phase_deg
 
 
-def _cam_step(state: PipelineState, block: B.CounterBlock | None = None,
+def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = None,
               revs: Revolutions | None = None) -> PipelineState:
     """Feed the cam's edges or the tooth path's revolutions to the cam (:mod:`.cam`); once it
-    decides the phase, hand it to the cycle stage."""
+    decides the phase, hand it to the cycle stage, which cuts the cycles it holds (into ``out``)."""
     cam = state.cam
     assert cam is not None and state.config.cam is not None  # called only with a cam
     if cam.phase_deg is not None:
@@ -372,7 +372,9 @@ def _cam_step(state: PipelineState, block: B.CounterBlock | None = None,
         cam = cam_phase_deg(cam, state.config.cam, state.kin.mark_deg, state.teeth.timer_hz)
     state = evolve(state, cam=cam)
     if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
-        state = evolve(state, cycles=evolve(state.cycles, phase_deg=cam.phase_deg))
+        c_state, c_out = cycles_step(evolve(state.cycles, phase_deg=cam.phase_deg), PressureOut())
+        state = evolve(state, cycles=c_state)
+        _cycle_outputs(state, c_out, out)
     return state
 
 
@@ -423,7 +425,7 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
             grids, item = [], block
         elif (isinstance(block, B.CounterBlock) and state.cam is not None and state.config.cam is not None
               and block.channel == state.config.cam.channel):
-            state = _cam_step(state, block=block)
+            state = _cam_step(state, out, block=block)
             if state.held:
                 state = _release_kinematics(state, [], out)
             return state, out
@@ -494,7 +496,7 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
     kin, grids = kinematics_step(kin, revs)
     state = evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin)
     if state.cam is not None:
-        state = _cam_step(state, revs=revs)
+        state = _cam_step(state, out, revs=revs)
     return state, revs, grids
 
 
@@ -503,6 +505,10 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     out: list = []
     if state.kin is None:  # tooth path without a single ToothBlock
         return state, out
+    if state.teeth is not None and not state.teeth.synced:
+        out.append(B.Marker(0.0, "no_revolution", f"the tooth wheel ({state.teeth.teeth}-{state.teeth.missing}) never "
+                            "synchronised: no gap where the gap flag and the interval ratio agree, so no revolution "
+                            "and nothing derived", "/derived/kinematics"))
     kin_state, grids = kinematics_flush(state.kin)
     state = evolve(state, kin=kin_state)
     if state.cycles is not None:

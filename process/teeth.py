@@ -275,8 +275,9 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
 
 
 def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2) -> str:
-    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen, where,
-    and what to change (docs/importing.md, "Real crank wheels")."""
+    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen and where,
+    and what it can mean; what to change depends on the source (``process`` adds it:
+    :func:`crankpress.process.offline.exclusion_advice`, docs/importing.md, "Real crank wheels")."""
     wheel = f"{n_rev + missing}-{missing}"
     lo, hi = (missing + 1) / GAP_TOLERANCE, (missing + 1) * GAP_TOLERANCE
     if code == LOST:
@@ -284,32 +285,30 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2)
     if code == FLAG:
         return (f"gap flag at tooth {p}, where the count expects no gap" if p else
                 "no gap flag at tooth 0, where the count expects the gap: an edge too many or missed in "
-                "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
-                + wheel)
+                "this revolution (a split tooth beside the gap?) or the wheel is not " + wheel)
     if code == RATIO:
         if p:
             return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
-                    f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
-                    f"the wheel is not {wheel}")
+                    f"tooth {p} (a tooth too small to give one), or the wheel is not {wheel}")
         return (f"interval ratio {x:.2f} at tooth 0 is not a gap (a {wheel} gap is {lo:.1f}-{hi:.1f}): "
-                "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
-                "thresholds or auto_hysteresis), or the wheel is not " + wheel)
+                "an edge too many in this revolution (noise, a double edge or a split tooth beside the gap), "
+                "or the wheel is not " + wheel)
     if code == GLITCH:
         if p <= 1 or p == n_rev - 1:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
-                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
-                    f"attenuated tooth there) and that the wheel is {wheel}")
+                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap (a split or attenuated tooth there, or the "
+                    f"wheel is not {wheel})")
         if x > 1.0:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an edge missed "
-                    "before it: a tooth too small for the thresholds, lower them; or a displaced edge)")
-        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise "
-                "through the hysteresis, raise it; or a displaced edge)")
+                    "before it, or a displaced edge)")
+        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise or "
+                "a double edge; or a displaced edge)")
     if code == NONINC:
         return f"non-increasing tooth times at tooth {p}"
     if code == SLIP:
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
-                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution: check the "
-                f"thresholds, and that the mapping's teeth/missing ({wheel}) match the wheel)")
+                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution, or the "
+                f"wheel is not {wheel})")
     return ""
 
 

@@ -174,7 +174,7 @@ def run_process(args: argparse.Namespace) -> int:
     if viewer is not None:
         viewer.close()
     print(format_summary(summary))
-    return 0
+    return 1 if not summary.counts.get("Kinematics") else 0  # a file with nothing derived is no result
 
 
 COMMANDS = (add_calibrate, add_process)

@@ -1,0 +1,244 @@
+"""Logic-analyser edge lists of a simulated crank wheel and cam: glitches, polarity, wheel
+detection, the cam's cycle phase; `crankpress import` and `process` checked against the truth.
+
+The engine is not the simulator's default (four cylinders, 1-3-4-2, 2600 rpm, 20 N m), the
+reference tooth lies 81 deg after the firing TDC and the half-moon cam rises 100 deg after it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers.edge_lists import (
+    half_moon_edges,
+    truth_arrays,
+    wheel_edges,
+    with_double_edges,
+    write_logic_csv,
+)
+
+from crankpress.acquire.csv_import import CsvSource
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.ecu import ToothWheelConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.acquire.sources import SourceError
+from crankpress.cli import main
+from crankpress.process.teeth import teeth_init, teeth_step
+from crankpress.recording.blocks import AnalogBlock, Marker, ToothBlock
+from crankpress.recording.reader import open_recording
+
+ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
+           "conrod_m": 0.1375, "compression_ratio": 10.5}
+CFG = SimConfig().replace(engine=ENGINE4, adc={"sample_rate_hz": 20e3})
+FIRST_TOOTH_DEG, CAM_DEG = 81.0, 100.0
+ENGINE_TOML = """[engine]
+cylinders = 4
+firing_order = [1, 3, 4, 2]
+bore_mm = 71.9
+stroke_mm = 82.0
+conrod_mm = 137.5
+compression_ratio = 10.5
+tdc_offset_deg = 81.0
+"""
+#: Wheels as (teeth, missing); the multi-gap wheels (36-2-1, 36-2-2-2) join this list with
+#: the pattern wheels of detect_wheel.
+WHEELS = [(60, 2), (36, 1)]
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return truth_arrays(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=22, seed=3).blocks())
+
+
+def _import(tmp_path, channels, mapping, capsys=None):
+    write_logic_csv(tmp_path / "la.csv", channels)
+    (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n' + mapping + ENGINE_TOML)
+    if capsys is not None:
+        capsys.readouterr()
+    assert main(["import", str(tmp_path / "la.csv"), "--map", str(tmp_path / "la.toml"),
+                 "-o", str(tmp_path / "la.mcap"), "-q"]) == 0
+    return open_recording(tmp_path / "la.mcap")
+
+
+def _kept(rec):
+    """(valid, all) revolutions of the teeth stage over the recording's tooth blocks."""
+    st, valid, total = None, 0, 0
+    for b in rec.blocks("/raw/teeth/crank"):
+        st = st or teeth_init(b.teeth, b.missing)
+        st, revs = teeth_step(st, b)
+        valid, total = valid + int(revs.valid.sum()), total + len(revs)
+    return valid, total
+
+
+def _kinematics_vs_truth(path, truth):
+    """Relative error of the mean speed and the RMS relative error of the derived kinematics,
+    and the largest angle error (convention frame, mod 720) against the truth."""
+    kin = open_recording(path).blocks("/derived/kinematics")
+    t = np.concatenate([k.t_s for k in kin])
+    w = np.concatenate([k.omega_rad_s for k in kin])
+    ang = np.concatenate([(k.first_index + np.arange(len(k.t_s))) * k.step_deg + k.frame_offset_deg for k in kin])
+    w_true = np.interp(t, truth[1], truth[2])
+    d = (ang - np.interp(t, truth[1], truth[0]) + 360.0) % 720.0 - 360.0
+    return w.mean() / w_true.mean() - 1.0, float(np.sqrt(np.mean((w / w_true - 1.0) ** 2))), float(np.abs(d).max())
+
+
+@pytest.mark.parametrize("teeth, missing", WHEELS)
+def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsys, teeth, missing):
+    wheel = ToothWheelConfig(teeth=teeth, missing=missing, first_tooth_deg=FIRST_TOOTH_DEG)
+    rise, fall, n_glitches = with_double_edges(*wheel_edges(truth, wheel), every=50, width_s=3e-6)
+    cam = half_moon_edges(truth, CAM_DEG)
+    mapping = f'[edges.crank]\ncolumn = "crank"\n[edges.cam]\ncolumn = "cam"\nedge_deg = {CAM_DEG}\n'
+    rec = _import(tmp_path, {"crank": (rise, fall), "cam": cam}, mapping, capsys)
+    said = capsys.readouterr().out
+    meta = rec.metadata["csv"]["edges"]["crank"]
+    assert meta["glitches_dropped"] == n_glitches > 20
+    assert len([m for m in rec.blocks("/events") if isinstance(m, Marker) and m.kind == "glitch"]) == n_glitches
+    assert f"edges.crank: {n_glitches} glitches dropped" in said and f"{teeth}-{missing} wheel (detected)" in said
+    assert meta["wheel"] == f"{teeth}-{missing}" and meta["wheel_from"] == "detected"
+    assert rec.metadata["sensors"]["cam"] == {"channel": "cam", "edge": "rising", "edge_deg": CAM_DEG}
+    valid, total = _kept(rec)
+    print(f"{teeth}-{missing}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept")
+    assert total > 35 and valid >= 0.95 * total
+    assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    mean_rel, rms_rel, angle_err = _kinematics_vs_truth(tmp_path / "la_p.mcap", truth)
+    print(f"  speed: mean {mean_rel:+.2e}, RMS {rms_rel:.2e} relative; angle within {angle_err:.4f} deg")
+    assert abs(mean_rel) < 5e-4 and rms_rel < 5e-4
+    assert angle_err < 0.01  # the cam fixed the phase: angles are the truth's modulo 720, not 360
+
+
+def test_without_the_glitch_filter_the_double_edges_cost_the_revolutions(truth, tmp_path):
+    """The same list with ``glitch_us = 0``: what the filter saves."""
+    wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
+    rise, fall, _ = with_double_edges(*wheel_edges(truth, wheel), every=50, width_s=3e-6)
+    rec = _import(tmp_path, {"crank": (rise, fall)}, '[edges.crank]\ncolumn = "crank"\nglitch_us = 0\n'
+                  'teeth = 60\nmissing = 2\n')
+    valid, total = _kept(rec)
+    assert rec.metadata["csv"]["edges"]["crank"]["glitches_dropped"] == 0
+    assert valid < 0.25 * total, (valid, total)
+
+
+def test_without_a_cam_the_phase_is_a_guess(truth, tmp_path):
+    """No cam, no pressure: the kinematics stays 360 deg off the truth on this recording,
+    which is what the cam of the test above fixes."""
+    wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
+    _import(tmp_path, {"crank": wheel_edges(truth, wheel)}, '[edges.crank]\ncolumn = "crank"\n')
+    assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    assert abs(_kinematics_vs_truth(tmp_path / "la_p.mcap", truth)[2] - 360.0) < 0.01
+
+
+def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
+    """The tooth before the gap rises 0.45 pitch late (an attenuated tooth): its rising edges
+    give no clean gap, its falling edges do. Not stated: falling is chosen and said; stated
+    rising: kept as stated, the note and processing's exclusions suggest falling = true."""
+    wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
+    edges = wheel_edges(truth, wheel, late_rising_beside_gap=0.45)
+    rec = _import(tmp_path, {"crank": edges}, '[edges.crank]\ncolumn = "crank"\n', capsys)
+    said = capsys.readouterr().out
+    meta = rec.metadata["csv"]["edges"]["crank"]
+    assert meta["edge"] == "falling" and meta["edge_from"] == "the cleaner gap"
+    clean = meta["clean_gap_revolutions"]
+    assert clean["falling"][0] == clean["falling"][1] > 35 and clean["rising"][0] == 0
+    assert "edges.crank: falling edges chosen:" in said
+    valid, total = _kept(rec)
+    assert valid >= 0.95 * total
+    (tmp_path / "la.mcap").unlink()
+    (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
+                                      "falling = false\n")
+    with pytest.raises(SourceError, match=r"edges\.crank: found \d+ edges but no regular missing-tooth gap.*"
+                                          r"the falling edges give a clean gap in \d+ of \d+ revolutions, the "
+                                          r"rising edges in 0 of .*try falling = true"):
+        CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
+    rec = _import(tmp_path, {"crank": edges}, '[edges.crank]\ncolumn = "crank"\nfalling = false\nteeth = 60\n'
+                  "missing = 2\n", capsys)
+    said = capsys.readouterr().out
+    assert rec.metadata["csv"]["edges"]["crank"]["edge"] == "rising"
+    assert "rising edges stated (falling = false): 0 of" in said and "try falling = true" in said
+    valid, total = _kept(rec)
+    assert valid <= 0.05 * total
+    assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap")]) == 1  # nothing derived
+    out = capsys.readouterr().out
+    assert "warning: the tooth wheel (60-2) never synchronised" in out
+    assert "for an edge list, check falling (the other edge" in out and "threshold" not in out
+
+
+def test_a_stated_wheel_the_data_contradict_is_refused(truth, tmp_path):
+    wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
+    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, wheel)})
+    (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
+                                      "teeth = 36\nmissing = 1\n")
+    with pytest.raises(SourceError, match=r"la\.csv: edges\.crank: 58 edges per revolution .*60-2 wheel.*"
+                                          r"the mapping says 36-1\. Set teeth = 60 and missing = 2.*falling"):
+        CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
+
+
+def _pressure_case(tmp_path, truth_blocks, *, cam, dead):
+    """The simulator's pressure as a bench CSV (volts), the crank (and cam) edge list beside it."""
+    adc = [b for b in truth_blocks if isinstance(b, AnalogBlock)]
+    codes, chans, fs = np.concatenate([b.codes for b in adc]), adc[0].channels, adc[0].sample_rate_hz
+    v = np.stack([codes[:, j] * c.volts_per_code + c.volts_offset for j, c in enumerate(chans)], axis=1)
+    if dead:  # dead cylinder channels: the pressure cannot tell the firing TDC
+        v[:, :-1] = 0.5 + 1e-3 * np.sin(np.arange(v.shape[0]))[:, None]
+    with open(tmp_path / "p.csv", "w") as f:
+        f.write("Time [s]," + ",".join(c.name for c in chans) + "\n")
+        f.writelines(f"{i / fs:.8f}," + ",".join(f"{x:.6f}" for x in row) + "\n" for i, row in enumerate(v))
+    truth = truth_arrays(truth_blocks)
+    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, ToothWheelConfig(first_tooth_deg=81.0)),
+                                          "cam": half_moon_edges(truth, CAM_DEG)})
+    m = '[csv]\ntime_column = "Time [s]"\n[edges.crank]\nfile = "la.csv"\ncolumn = "crank"\n'
+    if cam:
+        m += f'[edges.cam]\nfile = "la.csv"\ncolumn = "cam"\nedge_deg = {CAM_DEG}\n'
+    for c in chans:
+        m += (f'[analog.channels.{c.name}]\ncolumn = "{c.name}"\nunit = "{c.unit}"\nunit_per_volt = '
+              f"{c.unit_per_volt!r}\nunit_offset = {c.unit_offset!r}\n")
+    (tmp_path / "m.toml").write_text(m + ENGINE_TOML)
+    raw, out = tmp_path / f"i{cam:d}.mcap", tmp_path / f"o{cam:d}.mcap"
+    assert main(["import", str(tmp_path / "p.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(raw), "-q"]) == 0
+    return raw, out
+
+
+@pytest.mark.parametrize("mode", ["test_point", "motored"])
+def test_the_cam_decides_the_phase_and_agrees_with_the_pressure(tmp_path, mode):
+    blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5, mode=mode).blocks())
+    results = []
+    for cam in (False, True):
+        raw, out = _pressure_case(tmp_path, blocks, cam=cam, dead=False)
+        assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
+        results.append(open_recording(out).blocks("/derived/cycles"))
+    a, b = results
+    assert len(a) == len(b) > 12
+    assert [m.pmax_bar for m in a] == [m.pmax_bar for m in b]
+    assert [m.theta_pmax_deg for m in a] == [m.theta_pmax_deg for m in b]
+
+
+def test_the_cam_fixes_the_phase_where_the_pressure_cannot(tmp_path, capsys):
+    """Dead cylinder channels: without the cam processing stops (no firing TDC from the
+    pressure); with it the cycles are cut and the kinematics is on the truth's angles."""
+    blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5).blocks())
+    raw, out = _pressure_case(tmp_path, blocks, cam=False, dead=True)
+    capsys.readouterr()
+    assert main(["process", str(raw), "-o", str(out), "-q"]) != 0
+    assert "cannot tell the firing TDC" in capsys.readouterr().err
+    raw, out = _pressure_case(tmp_path, blocks, cam=True, dead=True)
+    assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
+    assert len(open_recording(out).blocks("/derived/cycles")) > 12
+    assert _kinematics_vs_truth(out, truth_arrays(blocks))[2] < 0.01
+
+
+def test_a_cam_edge_list_split_into_small_blocks_gives_the_same_phase(truth, tmp_path):
+    """The phase does not depend on how the cam and tooth blocks are cut (LivePipeline, 5 ms blocks)."""
+    from crankpress.process.pipeline import PipelineConfig, run
+    from crankpress.recording.info import RecordingInfo
+
+    wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
+    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, wheel), "cam": half_moon_edges(truth, CAM_DEG)})
+    (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
+                                      f'[edges.cam]\ncolumn = "cam"\nedge_deg = {CAM_DEG + 360.0}\n'
+                                      + ENGINE_TOML)
+    src = CsvSource(tmp_path / "la.csv", tmp_path / "la.toml", block_s=0.005)
+    blocks = list(src.blocks())
+    assert sum(isinstance(b, ToothBlock) for b in blocks) > 100
+    info = RecordingInfo.from_metadata(src.recording_metadata())
+    cfg = PipelineConfig.for_recording(info)
+    assert cfg.cam is not None and cfg.cam.edge_deg == CAM_DEG + 360.0
+    offsets = {d.frame_offset_deg for d in run(blocks, cfg) if type(d).__name__ == "Kinematics"}
+    assert offsets == {0.0}  # the cam stated 360 deg later: the other revolution
