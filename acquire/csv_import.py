@@ -374,14 +374,13 @@ class _EdgeList:
             fall = quality[True][0] > quality[False][0]
             why = "chosen"
         self.meta["edge_from"] = "mapping" if "falling" in self.t else "the cleaner gap"
-        self.meta["clean_gap_revolutions"] = {word[f]: list(q) for f, q in quality.items()}
+        self.meta["clean_gaps"] = {word[f]: list(q) for f, q in quality.items()}
         (c, n), (c2, n2) = quality[fall], quality[not fall]
-        note = (f"{where}: {word[fall]} edges {why}: {c} of {n} revolutions with a clean gap "
-                f"({word[not fall]} edges: {c2} of {n2})")
+        note = f"{where}: {word[fall]} edges {why}: {c} of {n} gaps clean ({word[not fall]} edges: {c2} of {n2})"
         self._suggest = ""
         if c < 0.5 * n and c2 > c:
-            self._suggest = (f"the {word[not fall]} edges give a clean gap in {c2} of {n2} revolutions, the "
-                             f"{word[fall]} edges in {c} of {n}: try falling = {'true' if not fall else 'false'}")
+            self._suggest = (f"{c2} of {n2} gaps of the {word[not fall]} edges are clean, {c} of {n} of the "
+                             f"{word[fall]} edges: try falling = {'true' if not fall else 'false'}")
             note += f"; the {word[not fall]} edges are cleaner: try falling = {'true' if not fall else 'false'}"
         self.notes.append(note)
         return fall

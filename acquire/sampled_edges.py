@@ -472,8 +472,8 @@ def drop_glitches(t_s: ArrayLike, level: ArrayLike, width_s: float) -> tuple[np.
 
 def gap_quality(t_s: ArrayLike, missing: int, tolerance: float = 1.5,
                 gap_tolerance: float = 5.0 / 3.0) -> tuple[int, int]:
-    """``(clean, revolutions)``: of the complete revolutions between gaps in the edge times,
-    how many have a clean gap.
+    """``(clean, gaps)``: of the stretches between two gaps in the edge times (revolutions, on
+    a clean wheel), how many end in a clean gap.
 
     A revolution is clean when it holds the most common number of edges and the ratio of
     each period to the one before lies within ``tolerance`` of its expected value (1,

@@ -306,7 +306,7 @@ def _doc_tomls(section):
 
 
 def test_the_text_mappings_of_the_docs_work(tmp_path):
-    bench, edges = _doc_tomls("Text and CSV exports")
+    bench, edges, *_ = _doc_tomls("Text and CSV exports")  # then the edge-list case (tests/cli/test_edge_lists.py)
     n = 4000
     t = np.arange(n) * 5e-5
     deg = (4291967296 + np.arange(n // 2) * 13333) % 2**32

@@ -136,7 +136,7 @@ def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
     said = capsys.readouterr().out
     meta = rec.metadata["csv"]["edges"]["crank"]
     assert meta["edge"] == "falling" and meta["edge_from"] == "the cleaner gap"
-    clean = meta["clean_gap_revolutions"]
+    clean = meta["clean_gaps"]
     assert clean["falling"][0] == clean["falling"][1] > 35 and clean["rising"][0] == 0
     assert "edges.crank: falling edges chosen:" in said
     valid, total = _kept(rec)
@@ -145,8 +145,8 @@ def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
     (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
                                       "falling = false\n")
     with pytest.raises(SourceError, match=r"edges\.crank: found \d+ edges but no regular missing-tooth gap.*"
-                                          r"the falling edges give a clean gap in \d+ of \d+ revolutions, the "
-                                          r"rising edges in 0 of .*try falling = true"):
+                                          r"\d+ of \d+ gaps of the falling edges are clean, 0 of \d+ of the "
+                                          r"rising edges: try falling = true"):
         CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
     rec = _import(tmp_path, {"crank": edges}, '[edges.crank]\ncolumn = "crank"\nfalling = false\nteeth = 60\n'
                   "missing = 2\n", capsys)

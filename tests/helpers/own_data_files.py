@@ -12,10 +12,13 @@ import numpy as np
 
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.ecu import ToothWheelConfig
 from crankpress.acquire.sim.pickup import PickupConfig, pickup_from_truth
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.recording import blocks as B
 from crankpress.recording.reader import open_recording
+
+from .edge_lists import half_moon_edges, truth_arrays, wheel_edges, with_double_edges, write_logic_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 TB_HZ = 80e6
@@ -149,6 +152,21 @@ def bench_csv(path: Path) -> None:
         np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.8f", "%.4f", "%.4f", "%.6f"))
 
 
+#: The edge-list case (docs: logic.toml): the simulator's three-cylinder engine at 3200 rpm, a
+#: 36-1 wheel (reference tooth 77 deg after firing TDC) whose tooth before the gap rises 0.45
+#: pitch late, a 3 us double edge every 50 teeth, a half-moon cam rising 100 deg after firing TDC.
+LOGIC_WHEEL = {"teeth": 36, "missing": 1, "first_tooth_deg": 77.0}
+LOGIC_CAM_DEG = 100.0
+
+
+def logic_csv(path: Path) -> tuple:
+    """The edge-list case's capture; returns the truth (angle, time, speed) and the glitches added."""
+    truth = truth_arrays(SimTestBed(speed_rpm=3200, load_nm=15, cycles=14, seed=8).blocks())
+    rise, fall, n = with_double_edges(*wheel_edges(truth, ToothWheelConfig(**LOGIC_WHEEL), late_rising_beside_gap=0.45))
+    write_logic_csv(path, {"Crank": (rise, fall), "Cam": half_moon_edges(truth, LOGIC_CAM_DEG)})
+    return truth, n
+
+
 def make_walkthrough_files(rec_dir: Path) -> None:
     """Every input file of the walk-through (data and mappings) in ``rec_dir``."""
     rec_dir.mkdir(parents=True, exist_ok=True)
@@ -156,5 +174,6 @@ def make_walkthrough_files(rec_dir: Path) -> None:
     bed3_motored(rec_dir / "bed3_motored.mcap")
     scope_txt(rec_dir / "scope.txt")
     bench_csv(rec_dir / "bench.csv")
+    logic_csv(rec_dir / "logic.csv")
     for name, text in doc_files().items():
         (rec_dir / name).write_text(text)
