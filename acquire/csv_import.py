@@ -44,6 +44,7 @@ from .import_map import (
     cam_metadata,
     glitch_us_of,
     load_map,
+    sampled_cam_metadata,
     sampled_encoder_metadata,
     scaling_source,
 )
@@ -176,7 +177,7 @@ class CsvSource(MappedFileSource):
                "decimal": self.table.decimal, "columns": self.table.columns,
                "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
                "time_column": self.time_column, "analog": chans, "mapping": self.map.text}
-        sensors: dict = {"counters": sampled_encoder_metadata(self.map)}
+        sensors: dict = {"counters": sampled_encoder_metadata(self.map), **sampled_cam_metadata(self.map)}
         if self.edge_lists:
             csv["edges"] = {name: e.meta for name, e in self.edge_lists.items()}
         cams = [e for e in self.edge_lists.values() if e.kind == "cam"]

@@ -79,7 +79,7 @@ else:  # pragma: no cover
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
-           "glitch_us_of", "cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
+           "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "operating_point")
@@ -293,6 +293,12 @@ def glitch_us_of(table: dict, kind: str) -> float:
     if "glitch_us" in table:
         return float(table["glitch_us"])
     return 0.0 if kind == "encoder" else float(GLITCH_US)
+
+
+def sampled_cam_metadata(m: ImportMap) -> dict:
+    """``{"cam": ...}`` (:func:`cam_metadata`) of a sampled cam signal (``[sampled.cam]``), else empty."""
+    t = m.sampled.get("cam")
+    return {"cam": cam_metadata("cam", t, bool(t.get("falling", False)))} if t and t.get("kind") == "cam" else {}
 
 
 def cam_metadata(name: str, table: dict, falling: bool) -> dict:

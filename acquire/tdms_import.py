@@ -28,6 +28,7 @@ from .import_map import (
     build_blocks,
     counters_metadata,
     load_map,
+    sampled_cam_metadata,
     sampled_encoder_metadata,
 )
 from .sources import SourceError
@@ -197,7 +198,7 @@ class TdmsSource(MappedFileSource):
         sensors = {"counters": (counters_metadata(self.map, self._read, origin=str(self.path))
                                 or sampled_encoder_metadata(self.map)),
                    "adc": {r: {**t, **scaling.get(r, {})} for r, t in self.map.analog_channels.items()},
-                   "sampled": {r: dict(t) for r, t in self.map.sampled.items()}}
+                   "sampled": {r: dict(t) for r, t in self.map.sampled.items()}, **sampled_cam_metadata(self.map)}
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},
                 "sensors": sensors}
 

@@ -224,13 +224,15 @@ def test_the_cam_fixes_the_phase_where_the_pressure_cannot(tmp_path, capsys):
     assert _kinematics_vs_truth(out, truth_arrays(blocks))[2] < 0.01
 
 
-def test_a_cam_edge_list_split_into_small_blocks_gives_the_same_phase(truth, tmp_path):
-    """The phase does not depend on how the cam and tooth blocks are cut (LivePipeline, 5 ms blocks)."""
+@pytest.mark.parametrize("cam_high_deg", [360.0, 12.0])  # a half-moon, a single tooth
+def test_a_cam_in_small_blocks_decides_the_phase(truth, tmp_path, cam_high_deg):
+    """The chain in 5 ms blocks; the cam stated 360 deg later gives the other phase (the cam decides)."""
     from crankpress.process.pipeline import PipelineConfig, run
     from crankpress.recording.info import RecordingInfo
 
     wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
-    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, wheel), "cam": half_moon_edges(truth, CAM_DEG)})
+    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, wheel),
+                                          "cam": half_moon_edges(truth, CAM_DEG, cam_high_deg)})
     (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
                                       f'[edges.cam]\ncolumn = "cam"\nedge_deg = {CAM_DEG + 360.0}\n'
                                       + ENGINE_TOML)
@@ -242,3 +244,30 @@ def test_a_cam_edge_list_split_into_small_blocks_gives_the_same_phase(truth, tmp
     assert cfg.cam is not None and cfg.cam.edge_deg == CAM_DEG + 360.0
     offsets = {d.frame_offset_deg for d in run(blocks, cfg) if type(d).__name__ == "Kinematics"}
     assert offsets == {0.0}  # the cam stated 360 deg later: the other revolution
+
+
+def test_a_sampled_cam_fixes_the_phase(truth, tmp_path):
+    """``[sampled.crank]`` and ``[sampled.cam]``: Hall signals sampled at 200 kS/s in one CSV."""
+    fs = 200e3
+    t = np.arange(int(0.45 * fs)) / fs
+
+    def level(rise, fall):
+        k = np.searchsorted(rise, t, side="right") - 1  # last rise before each sample
+        high = (k >= 0) & (t < fall[np.clip(k, 0, fall.size - 1)])
+        return np.where(high, 4.8, 0.2)
+
+    crank = level(*wheel_edges(truth, ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)))
+    cam = level(*half_moon_edges(truth, CAM_DEG))
+    np.savetxt(tmp_path / "hall.csv", np.stack([t, crank, cam], axis=1), fmt="%.7f", delimiter=",",
+               header="Time [s],Crank [V],Cam [V]", comments="")
+    (tmp_path / "hall.toml").write_text(
+        '[csv]\ntime_column = "Time [s]"\n[sampled.crank]\ncolumn = "Crank [V]"\nlow = 1.0\nhigh = 4.0\n'
+        f'[sampled.cam]\ncolumn = "Cam [V]"\nlow = 1.0\nhigh = 4.0\nedge_deg = {CAM_DEG}\n' + ENGINE_TOML)
+    raw = tmp_path / "hall.mcap"
+    assert main(["import", str(tmp_path / "hall.csv"), "--map", str(tmp_path / "hall.toml"), "-o", str(raw), "-q"]) == 0
+    rec = open_recording(raw)
+    assert rec.metadata["sensors"]["cam"] == {"channel": "cam", "edge": "rising", "edge_deg": CAM_DEG}
+    assert sum(len(b.ticks) for b in rec.blocks("/raw/encoder/cam")) >= 9
+    assert main(["process", str(raw), "-o", str(tmp_path / "hall_p.mcap"), "-q"]) == 0
+    mean_rel, _, angle_err = _kinematics_vs_truth(tmp_path / "hall_p.mcap", truth)
+    assert abs(mean_rel) < 5e-4 and angle_err < 0.5  # edges to within a sample (5 us: 0.08 deg)

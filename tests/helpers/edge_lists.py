@@ -44,11 +44,12 @@ def wheel_edges(truth, wheel: ToothWheelConfig, *, duty=0.5, late_rising_beside_
     return angle_times(truth, rise), angle_times(truth, fall)
 
 
-def half_moon_edges(truth, rise_deg):
-    """A half-moon cam: high from ``rise_deg`` (convention frame) for 360 deg of every cycle."""
+def half_moon_edges(truth, rise_deg, high_deg=360.0):
+    """A cam high from ``rise_deg`` (convention frame) for ``high_deg`` of every cycle: a
+    half-moon (360 deg), or a single tooth (a few deg)."""
     theta = truth[0]
-    j = np.arange(math.ceil((theta[0] - rise_deg) / 720.0), math.floor((theta[-1] - rise_deg - 360.0) / 720.0) + 1)
-    return angle_times(truth, rise_deg + 720.0 * j), angle_times(truth, rise_deg + 360.0 + 720.0 * j)
+    j = np.arange(math.ceil((theta[0] - rise_deg) / 720.0), math.floor((theta[-1] - rise_deg - high_deg) / 720.0) + 1)
+    return angle_times(truth, rise_deg + 720.0 * j), angle_times(truth, rise_deg + high_deg + 720.0 * j)
 
 
 def with_double_edges(rising, falling, *, every=50, width_s=3e-6):

@@ -65,6 +65,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.sim.testbed",
     "crankpress.process",
     "crankpress.process.calibration",
+    "crankpress.process.cam",
     "crankpress.process.coalesce",
     "crankpress.process.cycle_store",
     "crankpress.process.cycles",
