@@ -36,7 +36,8 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     glitch_us = 10.0               # narrower pulses and double edges are dropped, counted
 
     [sampled.cam]                  # a cam signal (half-moon or one tooth) -> /raw/encoder/cam
-    column = "Cam"                 # (edge lists: [edges.cam], the same keys)
+    group = "ADC"                  # (edge lists: [edges.cam], the same keys)
+    channel = "Cam"
     edge_deg = 100.0               # its edge lies 100 deg after the firing TDC of cylinder 1
 """
 
@@ -416,7 +417,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     notes : list, optional
         Gets a line per sampled signal: the glitches dropped.
     """
-    out: list[CounterBlock | AnalogBlock | ToothBlock] = []
+    out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
     for tr in place_counters(m, read, origin=origin).trains:
         for a, b in _splits(tr.t_s, block_s):
             out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
