@@ -23,8 +23,8 @@ from .pipeline import PipelineConfig
 WHEEL_FRAME = "wheel (0 = first tooth after the gap)"
 #: The frame of every angle once the firing TDC is known.
 CONVENTION_FRAME = "convention (0 = firing TDC of cylinder 1)"
-#: The tooth path's frame with a known TDC offset but no pressure to tell the firing TDC.
-TDC_FRAME = "TDC of cylinder 1, firing or gas-exchange (no pressure to tell)"
+#: The tooth path's frame with a known TDC offset but no pressure or cam to tell the firing TDC.
+TDC_FRAME = "TDC of cylinder 1, firing or gas-exchange (no pressure or cam to tell)"
 #: Source metadata sections a derived recording keeps, by :attr:`PipelineConfig.kind`.
 KEPT_METADATA = {"encoder": ("source", "engine", "sensors", "test_point", "simulator", "seed"),
                  "teeth": ("source", "engine", "sensors", "test_point")}
@@ -48,7 +48,7 @@ def frame_of(config: PipelineConfig) -> str:
         return CONVENTION_FRAME
     if config.tdc_offset_deg is None:
         return WHEEL_FRAME
-    return CONVENTION_FRAME if config.with_pressure else TDC_FRAME
+    return CONVENTION_FRAME if config.with_pressure or config.cam is not None else TDC_FRAME
 
 
 def pressure_provenance(config: PipelineConfig) -> dict:

@@ -66,6 +66,7 @@ class ProcessSummary:
     engine: str = ""  # the engine used and its one source (describe_engine)
     advice: str = ""  # what to change for this source when revolutions are excluded (exclusion_advice)
     warnings: list = field(default_factory=list)  # markers of the whole run (no_revolution, no_firing_tdc)
+    phase: str = ""  # where the cycle phase came from, when not from the pressure (a cam)
 
     def add(self, d: B.Block) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
@@ -74,6 +75,8 @@ class ProcessSummary:
         if isinstance(d, B.Marker):
             if d.kind in ("no_revolution", "no_firing_tdc"):
                 self.warnings.append(d.detail)
+            elif d.kind == "cycle_phase":
+                self.phase = d.detail
             else:
                 (self.excluded_revolutions if d.kind == "excluded_revolution" else self.skipped_cycles).append(
                     d.detail)
@@ -303,6 +306,8 @@ def format_summary(s: ProcessSummary) -> str:
         p, imep = np.array(s.pmax_bar), np.array(s.imep_net_bar)
         lines.append(f"  Pmax {p.mean():.2f} bar (COV {100 * p.std() / p.mean():.1f} %), "
                      f"net IMEP {imep.mean():.3f} bar (COV {100 * imep.std() / imep.mean():.2f} %)")
+    if s.phase:
+        lines.append("  " + s.phase)
     for w in s.warnings:
         lines.append(f"  warning: {w}" + (f"; {s.advice}" if s.advice and "synchronised" in w else ""))
     if s.excluded_revolutions:

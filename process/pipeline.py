@@ -371,6 +371,12 @@ def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = No
     if state.kin is not None and state.teeth is not None and state.teeth.timer_hz is not None:
         cam = cam_phase_deg(cam, state.config.cam, state.kin.mark_deg, state.teeth.timer_hz)
     state = evolve(state, cam=cam)
+    if cam.phase_deg is not None:
+        assert cam.theta_deg is not None  # set with the phase
+        seen = (cam.theta_deg + cam.phase_deg) % 720.0
+        out.append(B.Marker(0.0, "cycle_phase", f"cycle phase from the cam: its edge at {seen:.1f} deg after the "
+                            f"firing TDC of cylinder 1 (edge_deg = {state.config.cam.edge_deg:g})",
+                            "/derived/kinematics", {"phase_deg": f"{cam.phase_deg:g}", "edge_deg": f"{seen:.2f}"}))
     if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
         c_state, c_out = cycles_step(evolve(state.cycles, phase_deg=cam.phase_deg), PressureOut())
         state = evolve(state, cycles=c_state)

@@ -100,6 +100,8 @@ def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsy
     print(f"{teeth}-{missing}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept")
     assert total > 35 and valid >= 0.95 * total
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in capsys.readouterr().out
+    assert open_recording(tmp_path / "la_p.mcap").metadata["provenance"]["frame"].startswith("convention")
     mean_rel, rms_rel, angle_err = _kinematics_vs_truth(tmp_path / "la_p.mcap", truth)
     print(f"  speed: mean {mean_rel:+.2e}, RMS {rms_rel:.2e} relative; angle within {angle_err:.4f} deg")
     assert abs(mean_rel) < 5e-4 and rms_rel < 5e-4
