@@ -31,6 +31,7 @@ import heapq
 import math
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -47,10 +48,14 @@ from .import_map import (
     sampled_cam_metadata,
     sampled_encoder_metadata,
     scaling_source,
+    stated_wheel,
 )
 from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
 from .sources import SourceError
 from .text_table import TextTable
+
+if TYPE_CHECKING:
+    from ..wheel import Wheel
 
 __all__ = ["CsvSource"]
 
@@ -339,17 +344,17 @@ class _EdgeList:
             self.falling = bool(table.get("falling", False))
         self.edges = falling if self.falling else rising
         self.meta["edge"] = "falling" if self.falling else "rising"
-        self.teeth = self.missing = 0
+        self.wheel: Wheel | None = None
         self.gap = np.zeros(self.edges.size, np.uint8)
         if self.kind == "teeth":
             try:
-                self.teeth, self.missing = _wheel_of(origin, name, table, self.edges, section="edges")
+                self.wheel = _wheel_of(origin, name, table, self.edges, where=where)
             except SourceError as e:
                 raise SourceError(f"{e} ({self._suggest})" if self._suggest else str(e)) from None
-            self.meta["wheel"] = f"{self.teeth}-{self.missing}"
-            self.meta["wheel_from"] = "mapping" if "teeth" in table and "missing" in table else "detected"
-            self.notes.append(f"{where}: {self.teeth}-{self.missing} wheel ({self.meta['wheel_from']})")
-            self.gap = find_gaps(self.edges, self.missing)
+            self.meta["wheel"] = self.wheel.name
+            self.meta["wheel_from"] = "detected" if stated_wheel(where, table) is None else "mapping"
+            self.notes.append(f"{where}: {self.wheel.name} wheel ({self.meta['wheel_from']})")
+            self.gap = find_gaps(self.edges, wheel=self.wheel)
         if self.kind == "cam":
             self.meta["edge_deg"] = table.get("edge_deg")
             self.notes.append(f"{where}: cam, {self.edges.size} {self.meta['edge']} edges"
@@ -359,14 +364,18 @@ class _EdgeList:
     def _polarity(self, origin: str, where: str, rising: np.ndarray, falling: np.ndarray) -> bool:
         """``falling`` as stated, else the edge whose gap is clean in more revolutions; a note
         either way, suggesting the other edge when the used one loses most revolutions."""
-        missing = int(self.t["missing"]) if "missing" in self.t else None
+        stated = stated_wheel(where, self.t)
         quality = {}
         for fall, e in ((False, rising), (True, falling)):
-            m = missing
-            if m is None:
-                guess = detect_wheel(e)
-                m = guess.missing if guess is not None else 2
-            quality[fall] = gap_quality(e, m)
+            guess = detect_wheel(e)
+            wheel = stated or (guess.wheel if guess is not None else None)
+            if wheel is None:
+                quality[fall] = (0, 0)
+            elif wheel.single_gap:
+                quality[fall] = gap_quality(e, wheel.missing)
+            else:  # several gaps: the revolutions that show the pattern
+                n = guess.revolutions if guess is not None else 0
+                quality[fall] = (round(guess.share * n) if guess is not None and guess.wheel == wheel else 0, n)
         word = {False: "rising", True: "falling"}
         if "falling" in self.t:
             fall = bool(self.t["falling"])
@@ -379,7 +388,7 @@ class _EdgeList:
         (c, n), (c2, n2) = quality[fall], quality[not fall]
         note = f"{where}: {word[fall]} edges {why}: {c} of {n} gaps clean ({word[not fall]} edges: {c2} of {n2})"
         self._suggest = ""
-        if c < 0.5 * n and c2 > c:
+        if c2 > c and (n == 0 or c < 0.5 * n):
             self._suggest = (f"{c2} of {n2} gaps of the {word[not fall]} edges are clean, {c} of {n} of the "
                              f"{word[fall]} edges: try falling = {'true' if not fall else 'false'}")
             note += f"; the {word[not fall]} edges are cleaner: try falling = {'true' if not fall else 'false'}"
@@ -399,8 +408,8 @@ class _EdgeList:
             stops = np.concatenate([starts[1:], [edges.size]])
             for a, b in zip(starts.tolist(), stops.tolist()):
                 if self.kind == "teeth":
-                    out.append(tooth_block(edges[a:b], self.gap[a:b], channel=self.name, teeth=self.teeth,
-                                           missing=self.missing, timer_hz=self.timer_hz, first_tooth=a))
+                    out.append(tooth_block(edges[a:b], self.gap[a:b], channel=self.name, wheel=self.wheel,
+                                           timer_hz=self.timer_hz, first_tooth=a))
                 else:
                     out.append(counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz,
                                              first_edge=a))

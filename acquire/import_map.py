@@ -32,7 +32,7 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     low = -0.5                     # omit low/high: thresholds from the running amplitude
     high = 0.5
     teeth = 60                     # omit teeth/missing: detected from the edge periods
-    missing = 2
+    missing = 2                    # or wheel = "36-2-1" (a pattern), or tooth_angles_deg = [...]
     glitch_us = 10.0               # narrower pulses and double edges are dropped, counted
 
     [sampled.cam]                  # a cam signal (half-moon or one tooth) -> /raw/encoder/cam
@@ -55,6 +55,7 @@ import numpy as np
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
+from ..wheel import Wheel, WheelError
 from .sampled_edges import (
     GLITCH_US,
     counter_block,
@@ -93,8 +94,10 @@ _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_ste
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
-_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "timer_hz", "falling", "glitch_us", "edge_deg"}
-_SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing",
+_EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "wheel", "tooth_angles_deg", "timer_hz", "falling",
+              "glitch_us", "edge_deg"}
+_SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing", "wheel",
+                               "tooth_angles_deg",
                                "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s",
                                "merge_split_teeth", "glitch_us", "edge_deg"}
 #: What to check when a wheel of a sampled signal or of an edge list does not fit its data.
@@ -279,12 +282,15 @@ def _check_kind(where, name, t):
 
 
 def _check_wheel(where, t):
+    """The wheel keys of a tooth table: integer ``teeth``/``missing`` of a missing-tooth wheel,
+    and a valid wheel (:func:`stated_wheel`)."""
     for key in ("teeth", "missing"):
         if key in t and (isinstance(t[key], bool) or not isinstance(t[key], int)):
             raise SourceError(f"mapping: {where}.{key} = {t[key]!r}; it must be an integer")
     if "teeth" in t and "missing" in t and not (t["teeth"] >= 8 and 1 <= t["missing"] <= t["teeth"] // 4):
         raise SourceError(f"mapping: {where}: teeth = {t['teeth']}, missing = {t['missing']} is not a wheel "
                           "with a missing-tooth gap (need teeth >= 8 and 1 <= missing <= teeth / 4)")
+    stated_wheel(where, t)
 
 
 def glitch_us_of(table: dict, kind: str) -> float:
@@ -347,6 +353,27 @@ def _check_sampled(name, t):
     _check_wheel(where, t)
 
 
+def stated_wheel(where: str, t: dict) -> Wheel | None:
+    """The wheel a mapping table (``[sampled.<name>]``, ``[edges.<name>]``) states: ``wheel``
+    (a pattern such as ``"36-2-1"``), ``tooth_angles_deg`` (a list of angles), or ``teeth`` and
+    ``missing`` (one gap); None when it states none. The one reader of these keys."""
+    given = [k for k in ("wheel", "tooth_angles_deg") if k in t]
+    if len(given) > 1 or (given and ("teeth" in t or "missing" in t)):
+        found = ", ".join(k for k in ("wheel", "tooth_angles_deg", "teeth", "missing") if k in t)
+        raise SourceError(f"mapping: {where}: give the wheel once: wheel, tooth_angles_deg, or teeth and "
+                          f"missing (found {found})")
+    try:
+        if "wheel" in t:
+            return Wheel.from_pattern(t["wheel"])
+        if "tooth_angles_deg" in t:
+            return Wheel.from_tooth_angles(t["tooth_angles_deg"])
+        if "teeth" in t and "missing" in t:
+            return Wheel.missing_tooth(t["teeth"], t["missing"])
+    except WheelError as exc:
+        raise SourceError(f"mapping: {where}: {exc}") from None
+    return None
+
+
 def _sampled_edges(origin, name, t, v, fs):
     """Edge times of a sampled channel (fixed thresholds, or automatic ones) of its polarity,
     with its glitches dropped (:func:`~crankpress.acquire.sampled_edges.drop_glitches` on the
@@ -366,31 +393,37 @@ def _sampled_edges(origin, name, t, v, fs):
     return (kept[~level] if falling else kept[level]), glitches, width_us
 
 
-def _wheel_of(origin, name, t, edges, section="sampled"):
-    """``(teeth, missing)`` of a wheel (``[sampled.<name>]`` or ``[edges.<name>]``, the
-    ``section``): from the mapping, checked against the data, or detected from the edge
-    periods when the mapping omits them."""
-    where = f"{section}.{name}"
-    advice = SAMPLED_ADVICE if section == "sampled" else EDGE_LIST_ADVICE
+def _wheel_of(origin, name, t, edges, where=None):
+    """The :class:`~crankpress.wheel.Wheel` of a tooth channel: from the mapping
+    (:func:`stated_wheel`), checked against the data, or detected from the edge periods
+    when the mapping states none. ``where`` names the table (default ``sampled.<name>``)."""
+    where = where or f"sampled.{name}"
+    advice = EDGE_LIST_ADVICE if where.startswith("edges.") else SAMPLED_ADVICE
     guess = detect_wheel(edges)
-    given = ("teeth" in t, "missing" in t)
-    if not all(given):
+    stated = stated_wheel(where, t)
+    if stated is None:
         if guess is None:
-            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular missing-tooth gap, "
-                              f"so the wheel cannot be detected; give teeth and missing in the mapping, or {advice}")
+            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular pattern of gaps, "
+                              "so the wheel cannot be detected; give the wheel in the mapping (wheel = \"36-2-1\", "
+                              f"or teeth and missing), or {advice}")
+        partial = "teeth" in t or "missing" in t
+        if not partial and guess.wheel is not None and not guess.wheel.single_gap:
+            return guess.wheel
         teeth = int(t.get("teeth", guess.teeth))
         missing = int(t.get("missing", teeth - guess.edges_per_rev))
-    else:
-        teeth, missing = int(t["teeth"]), int(t["missing"])
-    if guess is not None and guess.share >= 0.5 and not (
-            guess.teeth == teeth and abs(guess.missing - missing) <= 1):
-        raise SourceError(f"{origin}: {where}: {guess.describe()}; the mapping says {teeth}-{missing}. "
-                          f"Set teeth = {guess.teeth} and missing = {guess.missing} (or omit both to use "
-                          f"the detected wheel), or {advice}")
-    if not (teeth >= 8 and 1 <= missing <= teeth // 4):
-        raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
-                          "and missing in the mapping")
-    return teeth, missing
+        if not (teeth >= 8 and 1 <= missing <= teeth // 4):
+            raise SourceError(f"{origin}: {where}: {teeth}-{missing} is not a missing-tooth wheel; give teeth "
+                              "and missing in the mapping")
+        stated = Wheel.missing_tooth(teeth, missing)
+    if guess is not None and guess.share >= 0.5 and guess.wheel != stated and not (
+            stated.single_gap and guess.wheel.single_gap and guess.teeth == stated.positions
+            and abs(guess.missing - stated.missing) <= 1):
+        fix = (f"teeth = {guess.teeth} and missing = {guess.missing}" if guess.wheel.single_gap
+               else f"wheel = \"{guess.name}\"")
+        raise SourceError(f"{origin}: {where}: the mapping says {stated.name}, the data show {guess.name}: "
+                          f"{guess.describe()}. Set {fix} (or omit the wheel to use the detected one), or "
+                          f"{advice}")
+    return stated
 
 
 def _prop(table, props, key, default):
@@ -461,15 +494,15 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
                          f"than glitch_us = {width_us:g} us)")
         if kind == "teeth" and t.get("merge_split_teeth", True):
             edges, _ = merge_split_teeth(edges)
-        teeth, missing = _wheel_of(origin, name, t, edges) if kind == "teeth" else (0, 0)
+        wheel = _wheel_of(origin, name, t, edges) if kind == "teeth" else None
         timer = float(t.get("timer_hz", 80e6))
         if not (timer > 0 and math.isfinite(timer)):
             raise SourceError(f"{origin}: sampled.{name}: timer_hz is {timer}; it must be > 0 Hz")
-        gap = find_gaps(edges, missing) if kind == "teeth" else None
+        gap = find_gaps(edges, wheel=wheel) if wheel is not None else None
         for a, b in _splits(edges, block_s):
-            if kind == "teeth":
+            if wheel is not None:
                 assert gap is not None
-                out.append(tooth_block(edges[a:b], gap[a:b], channel=name, teeth=teeth, missing=missing,
+                out.append(tooth_block(edges[a:b], gap[a:b], channel=name, wheel=wheel,
                                        timer_hz=timer, first_tooth=a))
             else:
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))

@@ -13,6 +13,8 @@ AnalogBlock ──────────────────────�
 ToothBlock ─► teeth ─► tooth map ─────┬─► kinematics ─────────────► Kinematics (tooth resolution)
 AnalogBlock ──────────────────────────┴─► pressure ─► cycles ─┬──► CylinderPressure, MergedPressure
                                                               └──► CycleMetrics (+ Marker for skips)
+"angle" (an angle-domain export: pressure on a crank-angle axis, no crank signal):
+AnalogBlock ─► (nodes from the declared axis, :mod:`.angle_domain`) ─► pressure ─► cycles ─► (as above)
 ```
 
 On the tooth path the teeth are the nodes of the crank angle <-> time map (one per
@@ -45,13 +47,15 @@ import numpy as np
 from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
-from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, RecordingInfo
+from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, AngleAxis, RecordingInfo
+from .angle_domain import angle_stream, keep_block
 from .calibration import EncoderCalibration
 from .cam import CamConfig, CamState, cam_edges, cam_from_metadata, cam_phase_deg, cam_revolutions
 from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
+from .flags import cycle_flags
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
@@ -62,7 +66,9 @@ from .tooth_calibration import ToothCalibration
 from .tooth_map import frame_shift_deg, kinematics_step_deg, on_adc_time_base, origin_ticks, tooth_mark_table
 
 #: Values of :attr:`PipelineConfig.kind`.
-KINDS = ("encoder", "teeth")
+KINDS = ("encoder", "teeth", "angle")
+
+
 class PressureChannelError(ValueError):
     """The recording's pressure channels do not fit the engine or the pegging method."""
 
@@ -76,7 +82,9 @@ class PipelineConfig:
     kind : {"encoder", "teeth"}
         ``"encoder"``: counter + ADC blocks -> kinematics, pressure, cycles, metrics;
         ``"teeth"``: tooth + ADC blocks -> kinematics on the tooth pitch grid (6 deg on a
-        60-2 wheel), pressure, cycles, metrics. Blocks of the other kind are ignored.
+        60-2 wheel), pressure, cycles, metrics; ``"angle"``: the ADC blocks of an angle-domain
+        recording on ``angle_axis`` -> pressure, cycles, metrics (no kinematics). Blocks of
+        the other kinds are ignored.
     calibration : EncoderCalibration or ToothCalibration, optional
         The mark (``"encoder"``) or tooth (``"teeth"``) angles; None = nominal spacing.
     step_deg : float
@@ -102,9 +110,10 @@ class PipelineConfig:
         Tooth path: leave the last tooth before the gap out of the angle map (kinematics
         and pressure). On sampled pickups it is often attenuated or moves from revolution
         to revolution, and as a node it costs ~60x the speed error (docs/importing.md).
-    pegging_method : {"auto", "manifold", "polytropic", "fixed"}
+    pegging_method : {"auto", "manifold", "polytropic", "fixed", "absolute", "none"}
         How the piezo channels are pegged (:class:`~crankpress.process.cycles.CyclesConfig`):
-        "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit.
+        "auto" = two-BDC pegging on ``p_man`` when recorded, else the polytropic fit;
+        "absolute", "none": the pressure as recorded (an absolute sensor, a trace pegged already).
     polytropic_n : float or None
         Exponent of the polytropic fit (None = fitted per cycle).
     intake_bdc_bar : float
@@ -118,6 +127,9 @@ class PipelineConfig:
     cam : CamConfig or None
         Tooth path: the recording's cam signal (:mod:`.cam`), which then decides the cycle
         phase (the firing TDC) instead of the pressure; None = no cam.
+    angle_axis : AngleAxis or None
+        The crank-angle axis of an angle-domain recording (``kind = "angle"``): where each
+        sample lies, at which speed (:class:`~crankpress.recording.info.AngleAxis`).
 
     ``pressure`` and ``cycles``, when given, are used as they are; otherwise
     :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
@@ -142,6 +154,7 @@ class PipelineConfig:
     cylinders: tuple | None = None
     manifold: bool = True
     cam: CamConfig | None = None
+    angle_axis: AngleAxis | None = None
 
     @classmethod
     def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None,
@@ -155,7 +168,8 @@ class PipelineConfig:
         "auto"), the counters' origin, and the pressure channels (:meth:`with_channels`). The
         tooth path processes pressure when the recording has ADC data and leaves the tooth
         beside the gap out of the angle map when the recording's source declares its edge
-        unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`).
+        unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`). The angle path takes the
+        recording's angle axis (:attr:`RecordingInfo.angle_axis`).
 
         Parameters
         ----------
@@ -183,12 +197,15 @@ class PipelineConfig:
             method = peg["method"]
         fields: dict[str, Any] = {
             "kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
-            "tdc_offset_deg": desc.tdc_offset_deg, "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
+            "tdc_offset_deg": desc.tdc_offset_deg,
+            "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
             "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap,
                           cam=cam_from_metadata(info.metadata))
+        elif kind == "angle":
+            fields.update(angle_axis=info.angle_axis)
         fields.update(overrides)
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:
@@ -253,6 +270,9 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"PipelineConfig.kind must be one of {KINDS}, got {self.kind!r}")
+        if (self.kind == "angle") != (self.angle_axis is not None):
+            raise ValueError("PipelineConfig: kind 'angle' and angle_axis go together "
+                             "(the axis of an angle-domain recording)")
         frame_shift_deg(self.tdc_offset_deg)  # a finite angle or None
         if self.pegging_method not in PEGGING_METHODS:
             raise ValueError(f"pegging method must be one of {', '.join(PEGGING_METHODS)}, "
@@ -313,6 +333,7 @@ class PipelineState:
     teeth: TeethState | None = None
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
     cam: CamState | None = None  # tooth path with a cam: its edges until the phase is decided
+    angle_blocks: tuple = ()  # angle path: the analogue blocks, processed at the end (pipeline_flush)
 
 
 def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
@@ -326,6 +347,8 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     """Fresh state of the whole chain."""
     cfg = config or PipelineConfig()
     pressure = cycles = None
+    if cfg.kind == "angle":  # everything at the end, once the whole axis is there (pipeline_flush)
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, None, None)
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
         if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
@@ -360,8 +383,8 @@ def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = No
               revs: Revolutions | None = None) -> PipelineState:
     """Feed the cam's edges or the tooth path's revolutions to the cam (:mod:`.cam`); once it
     decides the phase, hand it to the cycle stage, which cuts the cycles it holds (into ``out``)."""
-    cam = state.cam
-    assert cam is not None and state.config.cam is not None  # called only with a cam
+    cam, cam_cfg = state.cam, state.config.cam
+    assert cam is not None and cam_cfg is not None  # called only with a cam
     if cam.phase_deg is not None:
         return state
     if block is not None:
@@ -369,13 +392,13 @@ def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = No
     if revs is not None:
         cam = cam_revolutions(cam, revs)
     if state.kin is not None and state.teeth is not None and state.teeth.timer_hz is not None:
-        cam = cam_phase_deg(cam, state.config.cam, state.kin.mark_deg, state.teeth.timer_hz)
+        cam = cam_phase_deg(cam, cam_cfg, state.kin.mark_deg, state.teeth.timer_hz)
     state = evolve(state, cam=cam)
     if cam.phase_deg is not None:
         assert cam.theta_deg is not None  # set with the phase
         seen = (cam.theta_deg + cam.phase_deg) % 720.0
         out.append(B.Marker(0.0, "cycle_phase", f"cycle phase from the cam: its edge at {seen:.1f} deg after the "
-                            f"firing TDC of cylinder 1 (edge_deg = {state.config.cam.edge_deg:g})",
+                            f"firing TDC of cylinder 1 (edge_deg = {cam_cfg.edge_deg:g})",
                             "/derived/kinematics", {"phase_deg": f"{cam.phase_deg:g}", "edge_deg": f"{seen:.2f}"}))
     if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
         c_state, c_out = cycles_step(evolve(state.cycles, phase_deg=cam.phase_deg), PressureOut())
@@ -405,12 +428,14 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
         out.append(B.CylinderPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_cyl_bar, t0))
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
     ccs = cyc_out.cylinder_cycles
-    # columns: pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90 (, heat)
-    for cc, m in zip(ccs, cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()):
+    flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None)
+    # columns (metrics.FIGURES): pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90, pmax sample (, heat)
+    figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()
+    for cc, m, fl in zip(ccs, figures, flags):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
-                                  time_s=cc.t_firing_tdc_s))
+                                  time_s=cc.t_firing_tdc_s, pmax_sample_bar=m[8], flags=fl))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",
@@ -422,6 +447,10 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
     out: list = []
     changes: dict[str, Any] = {}
     item: B.AnalogBlock | AnalogRun | Revolutions
+    if state.config.kind == "angle":
+        if isinstance(block, (B.AnalogBlock, AnalogRun)):
+            state = evolve(state, angle_blocks=state.angle_blocks + (block,))
+        return state, out
     if state.config.kind == "teeth":
         if isinstance(block, B.ToothBlock):
             state, item, grids = _tooth_step(state, block, out)
@@ -481,9 +510,10 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
     cfg = state.config
     teeth_state, kin, origin = state.teeth, state.kin, state.tooth_origin
     if teeth_state is None:
-        teeth_state = teeth_init(block.teeth, block.missing)
+        wheel = block.wheel
+        teeth_state = teeth_init(wheel=wheel)
         table = tooth_mark_table(cfg.tooth_calibration(), block.teeth, block.missing,
-                                 None if cfg.tdc_offset_deg is None else cfg.index_angle_deg)
+                                 None if cfg.tdc_offset_deg is None else cfg.index_angle_deg, wheel)
         if cfg.skip_tooth_beside_gap:  # no node for it: Revolutions.runs drops marks without an angle
             table = EncoderCalibration(mark_deg=np.where(np.arange(table.ppr) == table.ppr - 1, np.nan,
                                                          table.mark_deg), source=table.source)
@@ -509,10 +539,12 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     """End of the record: finish every stage."""
     out: list = []
+    if state.config.kind == "angle":
+        return _angle_flush(state)
     if state.kin is None:  # tooth path without a single ToothBlock
         return state, out
     if state.teeth is not None and not state.teeth.synced:
-        out.append(B.Marker(0.0, "no_revolution", f"the tooth wheel ({state.teeth.teeth}-{state.teeth.missing}) never "
+        out.append(B.Marker(0.0, "no_revolution", f"the tooth wheel ({state.teeth.crank_wheel.name}) never "
                             "synchronised: no gap where the gap flag and the interval ratio agree, so no revolution "
                             "and nothing derived", "/derived/kinematics"))
     kin_state, grids = kinematics_flush(state.kin)
@@ -536,6 +568,38 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
             state = evolve(state, cam=evolve(state.cam, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out
+
+
+def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
+    """The angle path: the recorded cycles (extended periodically, :mod:`.angle_domain`) through
+    pressure -> cycles -> metrics with the phase of the declared axis; the blocks of the
+    firings in the file, on its time axis."""
+    cfg = state.config
+    axis = cfg.angle_axis
+    assert axis is not None  # __post_init__: kind "angle" has its axis
+    if not state.angle_blocks:
+        return state, []
+    block, revs, phase_deg, timebase_hz, shift_s = angle_stream(axis, list(state.angle_blocks))
+    pcfg = cfg.pressure_config()
+    pressure = pressure_init(None, pcfg, timebase_hz)
+    cycles = cycles_init(replace(cfg.cycles_config(), phase_deg=phase_deg), pcfg.fine_step_deg, pcfg.grid_step_deg)
+    state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=())
+    out: list = []
+    for item in (block, revs):
+        assert state.pressure is not None and state.cycles is not None  # set above
+        p_state, p_out = pressure_step(state.pressure, item)
+        state = evolve(state, pressure=p_state)
+        if p_out.fine:
+            c_state, c_out = cycles_step(state.cycles, p_out)
+            state = evolve(state, cycles=c_state)
+            _cycle_outputs(state, c_out, out)
+    assert state.cycles is not None
+    c_state, c_out = cycles_flush(state.cycles)
+    state = evolve(state, cycles=c_state)
+    _cycle_outputs(state, c_out, out)
+    cyl = cfg.cycles_config().indicated
+    kept = (keep_block(b, axis, cfg.firing_tdc_deg, cyl, shift_s) for b in out)
+    return state, [b for b in kept if b is not None]
 
 
 def run(blocks: Iterable[object], config: PipelineConfig | None = None,

@@ -110,8 +110,9 @@ def add_process(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--pegging", choices=PEGGING_METHODS, default="auto",
                    help="how the piezo pressure is pegged: two-BDC on the manifold pressure p_man, a polytropic "
-                        "fit on compression, or a fixed pressure at intake BDC; auto (default) = manifold when "
-                        "p_man is recorded, else polytropic")
+                        "fit on compression, or a fixed pressure at intake BDC; absolute (an absolute sensor) or "
+                        "none (a trace pegged already) keep the pressure as recorded; auto (default) = manifold "
+                        "when p_man is recorded, else polytropic")
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
@@ -147,15 +148,14 @@ def run_process(args: argparse.Namespace) -> int:
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
     cal: EncoderCalibration | ToothCalibration | None
-    if info.chain == "teeth":
+    if info.chain == "angle":  # an angle-domain export: the angle is the file's column, no calibration
+        cal = None
+    elif info.chain == "teeth":
         from ..process.tooth_calibration import ToothCalibration
 
         cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
         if cal is None:
             print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-        if engine.tdc_offset_deg is None:
-            print("warning: the recording's engine description has no tdc_offset_deg (crank deg from the "
-                  "firing TDC of cylinder 1 to the first tooth after the gap): angles stay in the wheel frame")
     else:
         from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
@@ -165,16 +165,49 @@ def run_process(args: argparse.Namespace) -> int:
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(args.encoder))
         cal = enc
+    tdc_options, tdc_note = _tdc_offset(args, info, override, cal)
     from .viewer import block_listener, open_job_viewer
 
     viewer = open_job_viewer(args, out.name)
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
                                 progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
-                                listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True))
+                                listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True),
+                                **tdc_options)
     if viewer is not None:
         viewer.close()
+    summary.tdc_note = tdc_note
     print(format_summary(summary))
-    return 1 if not summary.counts.get("Kinematics") else 0  # a file with nothing derived is no result
+    derived = sum(n for name, n in summary.counts.items() if name != "Marker")
+    return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
+
+
+def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, str]:
+    """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``
+    from the fired cycles (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), or ``({}, note)``
+    when there is no pressure or no usable estimate (every figure is then flagged TDC_UNKNOWN)."""
+    from ..process.tdc import TdcError, find_fired_tdc_offset
+
+    stated = (override or info.engine).tdc_offset_deg
+    if stated is not None or not info.analog_channels:
+        return {}, ""
+    frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    try:
+        res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
+        why = res.usable()
+    except TdcError as e:
+        res, why = None, str(e)
+    if why is not None or res is None:
+        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the fired cycles ({why}): "
+                f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
+                "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
+        print(note)
+        return {}, note
+    where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
+    note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
+            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
+            f"write it into {where}: `crankpress tdc {args.file} --fired -o engine.toml`")
+    print(note)
+    return {"tdc_offset_deg": res.offset_deg}, note
 
 
 COMMANDS = (add_calibrate, add_process)

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..wheel import Wheel
+
 
 class CounterKind(enum.IntEnum):
     """What the values of a counter block are."""
@@ -265,6 +267,21 @@ class MergedPressure:
     time_s: float
 
 
+class CycleFlag(enum.IntFlag):
+    """Why figures of a :class:`CycleMetrics` cannot be right (its ``flags``; 0 = none).
+
+    ``PMAX_AT_PEGGING``: Pmax at or below the pegged pressure at intake BDC (no compression
+    seen: a wrong TDC, a dead channel, a failed pegging). ``PMAX_AT_EDGE``: the angle of Pmax
+    at an end of its search window (the peak lies outside it). ``TDC_UNKNOWN``: the TDC
+    offset was neither stated nor estimated, so every figure (each depends on the crank
+    angle: the windows, the volumes and the pegging follow from it) is in an arbitrary frame.
+    """
+
+    PMAX_AT_PEGGING = 1
+    PMAX_AT_EDGE = 2
+    TDC_UNKNOWN = 4
+
+
 @dataclass(frozen=True, eq=False)
 class CycleMetrics(_CombustionFigures):
     """Combustion metrics of one cylinder in one cycle (processed or predicted)."""
@@ -274,6 +291,8 @@ class CycleMetrics(_CombustionFigures):
     mfb90_deg: float
     time_s: float
     source: str = "measured"  # "measured" or a model name
+    pmax_sample_bar: float = float("nan")  # the highest sample pmax_bar was refined from (NaN: not recorded)
+    flags: int = 0  # CycleFlag: why its figures cannot be right (0 = none known)
 
 
 #: All block types, for registries and round-trip tests.
@@ -326,6 +345,12 @@ class ToothBlock:
         Time of the first tooth, s: on the ADC's time axis (sample 0 at 0 s) when the teeth
         were sampled beside an ADC (an imported pickup signal; the tooth path places the
         pressure by it), else since the recording's first tooth (a CAN log).
+    pattern : str
+        The wheel as :attr:`crankpress.wheel.Wheel.name` (a pattern string such as ``"36-2-1"``
+        or an ``x``/``.`` map); ``""`` (and every file written before the field existed): the
+        ``teeth - missing`` wheel with one gap. With a pattern, ``teeth`` is the wheel's pitch
+        positions and ``missing`` the positions without a tooth, and ``gap`` flags every tooth
+        after a gap (:attr:`crankpress.wheel.SyncTables.event`).
     """
 
     channel: str
@@ -337,6 +362,12 @@ class ToothBlock:
     teeth: int
     missing: int
     time_s: float
+    pattern: str = ""
+
+    @property
+    def wheel(self) -> Wheel:
+        """The wheel (:class:`crankpress.wheel.Wheel`) from :attr:`pattern`, else ``teeth - missing``."""
+        return Wheel.from_pattern(self.pattern) if self.pattern else Wheel.missing_tooth(self.teeth, self.missing)
 
     def __len__(self) -> int:
         return int(self.ticks.shape[0])

@@ -144,6 +144,8 @@ MESSAGES = {
         (11, "mfb90_deg", "double"),
         (12, "time_s", "double"),
         (13, "source", "string"),
+        (14, "pmax_sample_bar", "double"),
+        (15, "flags", "uint32"),  # CycleFlag
     ],
     # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
     "ToothBlock": [
@@ -156,6 +158,7 @@ MESSAGES = {
         (7, "teeth", "uint32"),
         (8, "missing", "uint32"),
         (9, "time_s", "double"),
+        (10, "pattern", "string"),
     ],
     "CanFrameBlock": [
         (1, "channel", "string"),

@@ -7,6 +7,8 @@ reference tooth lies 81 deg after the firing TDC and the half-moon cam rises 100
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 from helpers.edge_lists import (
@@ -40,9 +42,8 @@ conrod_mm = 137.5
 compression_ratio = 10.5
 tdc_offset_deg = 81.0
 """
-#: Wheels as (teeth, missing); the multi-gap wheels (36-2-1, 36-2-2-2) join this list with
-#: the pattern wheels of detect_wheel.
-WHEELS = [(60, 2), (36, 1)]
+#: Wheels as pattern strings (crankpress.wheel), one gap or several.
+WHEELS = ["60-2", "36-1", "36-2-1", "36-2-2-2"]
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def _kept(rec):
     """(valid, all) revolutions of the teeth stage over the recording's tooth blocks."""
     st, valid, total = None, 0, 0
     for b in rec.blocks("/raw/teeth/crank"):
-        st = st or teeth_init(b.teeth, b.missing)
+        st = st or teeth_init(wheel=b.wheel)
         st, revs = teeth_step(st, b)
         valid, total = valid + int(revs.valid.sum()), total + len(revs)
     return valid, total
@@ -82,9 +83,9 @@ def _kinematics_vs_truth(path, truth):
     return w.mean() / w_true.mean() - 1.0, float(np.sqrt(np.mean((w / w_true - 1.0) ** 2))), float(np.abs(d).max())
 
 
-@pytest.mark.parametrize("teeth, missing", WHEELS)
-def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsys, teeth, missing):
-    wheel = ToothWheelConfig(teeth=teeth, missing=missing, first_tooth_deg=FIRST_TOOTH_DEG)
+@pytest.mark.parametrize("pattern", WHEELS)
+def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsys, pattern):
+    wheel = ToothWheelConfig(pattern=pattern, first_tooth_deg=FIRST_TOOTH_DEG)
     rise, fall, n_glitches = with_double_edges(*wheel_edges(truth, wheel), every=50, width_s=3e-6)
     cam = half_moon_edges(truth, CAM_DEG)
     mapping = f'[edges.crank]\ncolumn = "crank"\n[edges.cam]\ncolumn = "cam"\nedge_deg = {CAM_DEG}\n'
@@ -93,11 +94,11 @@ def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsy
     meta = rec.metadata["csv"]["edges"]["crank"]
     assert meta["glitches_dropped"] == n_glitches > 20
     assert len([m for m in rec.blocks("/events") if isinstance(m, Marker) and m.kind == "glitch"]) == n_glitches
-    assert f"edges.crank: {n_glitches} glitches dropped" in said and f"{teeth}-{missing} wheel (detected)" in said
-    assert meta["wheel"] == f"{teeth}-{missing}" and meta["wheel_from"] == "detected"
+    assert f"edges.crank: {n_glitches} glitches dropped" in said and f"{pattern} wheel (detected)" in said
+    assert meta["wheel"] == pattern and meta["wheel_from"] == "detected"
     assert rec.metadata["sensors"]["cam"] == {"channel": "cam", "edge": "rising", "edge_deg": CAM_DEG}
     valid, total = _kept(rec)
-    print(f"{teeth}-{missing}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept")
+    print(f"{pattern}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept", file=sys.__stdout__)
     assert total > 35 and valid >= 0.95 * total
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
     assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in capsys.readouterr().out
@@ -146,7 +147,7 @@ def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
     (tmp_path / "la.mcap").unlink()
     (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
                                       "falling = false\n")
-    with pytest.raises(SourceError, match=r"edges\.crank: found \d+ edges but no regular missing-tooth gap.*"
+    with pytest.raises(SourceError, match=r"edges\.crank: found \d+ edges but no regular pattern of gaps.*"
                                           r"\d+ of \d+ gaps of the falling edges are clean, 0 of \d+ of the "
                                           r"rising edges: try falling = true"):
         CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
@@ -168,8 +169,8 @@ def test_a_stated_wheel_the_data_contradict_is_refused(truth, tmp_path):
     write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, wheel)})
     (tmp_path / "la.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n'
                                       "teeth = 36\nmissing = 1\n")
-    with pytest.raises(SourceError, match=r"la\.csv: edges\.crank: 58 edges per revolution .*60-2 wheel.*"
-                                          r"the mapping says 36-1\. Set teeth = 60 and missing = 2.*falling"):
+    with pytest.raises(SourceError, match=r"la\.csv: edges\.crank: the mapping says 36-1, the data show 60-2: 58 "
+                                          r"edges per revolution .*Set teeth = 60 and missing = 2.*falling"):
         CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
 
 

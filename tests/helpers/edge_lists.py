@@ -29,17 +29,18 @@ def angle_times(truth, ang_deg):
 
 
 def wheel_edges(truth, wheel: ToothWheelConfig, *, duty=0.5, late_rising_beside_gap=0.0):
-    """Rising and falling edge times of a wheel's teeth: tooth ``p`` is high from its angle for
-    ``duty`` of a pitch. ``late_rising_beside_gap``: the tooth before the gap rises this many
-    pitches late (an attenuated tooth whose rising edge crosses the level late)."""
+    """Rising and falling edge times of a wheel's teeth (any pattern): tooth ``p`` is high from
+    its angle for ``duty`` of a pitch. ``late_rising_beside_gap``: the tooth before the
+    reference gap rises this many pitches late (an attenuated tooth whose rising edge crosses
+    the level late)."""
     theta = truth[0]
     pitch = 360.0 / wheel.teeth
     k = np.arange(math.ceil((theta[0] - wheel.first_tooth_deg) / pitch) + 1,
                   math.floor((theta[-1] - wheel.first_tooth_deg) / pitch) - 1)
-    k = k[np.mod(k, wheel.teeth) < wheel.teeth - wheel.missing]
+    present = wheel.present()
+    k = k[np.isin(np.mod(k, wheel.teeth), present)]
     rise = wheel.first_tooth_deg + pitch * k
-    rise = rise + np.where(np.mod(k, wheel.teeth) == wheel.teeth - wheel.missing - 1, late_rising_beside_gap * pitch,
-                           0.0)
+    rise = rise + np.where(np.mod(k, wheel.teeth) == present[-1], late_rising_beside_gap * pitch, 0.0)
     fall = wheel.first_tooth_deg + pitch * (k + duty)
     return angle_times(truth, rise), angle_times(truth, fall)
 
