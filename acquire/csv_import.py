@@ -365,10 +365,12 @@ class _EdgeList:
         """``falling`` as stated, else the edge whose gap is clean in more revolutions; a note
         either way, suggesting the other edge when the used one loses most revolutions."""
         stated = stated_wheel(where, self.t)
+        guesses = {fall: detect_wheel(e) for fall, e in ((False, rising), (True, falling))}
+        found = [g.wheel for g in guesses.values() if g is not None and g.wheel is not None]
+        wheel = stated or (found[0] if found else None)  # the wheel either edge shows, measured on both
         quality = {}
         for fall, e in ((False, rising), (True, falling)):
-            guess = detect_wheel(e)
-            wheel = stated or (guess.wheel if guess is not None else None)
+            guess = guesses[fall]
             if wheel is None:
                 quality[fall] = (0, 0)
             elif wheel.single_gap:

@@ -93,5 +93,8 @@ def test_importing_walkthrough_runs(tmp_path):
         assert out.returncode == 0, f"docs/importing.md: `{cmd}` failed:\n{out.stdout[-1500:]}\n{out.stderr[-3000:]}"
         if cmd.startswith("crankpress process recordings/bed3.mcap -o"):
             assert "no engine description" not in out.stderr
+        if cmd.startswith("crankpress process recordings/logic.mcap"):  # the edge list's cam fixed the phase
+            assert "cycle phase from the cam: its edge at 100.0 deg" in out.stdout, out.stdout
+            assert "revolutions excluded" not in out.stdout, out.stdout
     found = tomllib.loads((tmp_path / "recordings" / "bed3_engine_tdc.toml").read_text())["engine"]["tdc_offset_deg"]
     assert abs(found - BED3_INDEX_DEG) < 0.1, found
