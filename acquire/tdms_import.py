@@ -28,6 +28,7 @@ from .import_map import (
     build_blocks,
     counters_metadata,
     load_map,
+    sampled_cam_metadata,
     sampled_encoder_metadata,
 )
 from .sources import SourceError
@@ -197,9 +198,11 @@ class TdmsSource(MappedFileSource):
         sensors = {"counters": (counters_metadata(self.map, self._read, origin=str(self.path))
                                 or sampled_encoder_metadata(self.map)),
                    "adc": {r: {**t, **scaling.get(r, {})} for r, t in self.map.analog_channels.items()},
-                   "sampled": {r: dict(t) for r, t in self.map.sampled.items()}}
+                   "sampled": {r: dict(t) for r, t in self.map.sampled.items()}, **sampled_cam_metadata(self.map)}
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},
                 "sensors": sensors}
 
     def blocks(self) -> Iterator:
-        yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path))
+        self._sampled_notes: list[str] = []
+        yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path),
+                                notes=self._sampled_notes)

@@ -354,47 +354,45 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
 
 def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2,
                  wheel: Wheel | None = None) -> str:
-    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen, where,
-    and what to change (docs/importing.md, "Real crank wheels"). ``wheel``: the wheel when it
-    is not the ``n_rev + missing`` - ``missing`` one."""
+    """Text of a revolution fault code (as in ``Revolutions.reasons``): what was seen and where,
+    and what it can mean; what to change depends on the source (``process`` adds it:
+    :func:`crankpress.process.offline.exclusion_advice`, docs/importing.md, "Real crank wheels").
+    ``wheel``: the wheel when it is not the ``n_rev + missing`` - ``missing`` one."""
     w = wheel if wheel is not None else Wheel.missing_tooth(n_rev + missing, missing)
     wheel_name = w.name
     tables = w.sync_tables
-    keys = "teeth/missing" if w.single_gap else "wheel"
     if code == LOST:
         return f"{p} teeth lost (sequence gap)"
     if code == FLAG:
         if tables.event[p % w.n_teeth]:
             return (f"no gap flag at tooth {p}, where the count expects the gap: an edge too many or missed in "
-                    "this revolution (check the thresholds; a split tooth beside the gap) or the wheel is not "
-                    + wheel_name)
+                    "this revolution (a split tooth beside the gap?) or the wheel is not " + wheel_name)
         return f"gap flag at tooth {p}, where the count expects no gap"
     if code == RATIO:
         if not tables.event[p % w.n_teeth]:
             return (f"interval ratio {x:.2f} at tooth {p} looks like the gap: an edge was missed before "
-                    f"tooth {p} (tooth too small for the thresholds: lower them or auto_hysteresis), or "
-                    f"the wheel is not {wheel_name}")
+                    f"tooth {p} (a tooth too small to give one), or the wheel is not {wheel_name}")
         e = float(tables.ratio[p % w.n_teeth])
         return (f"interval ratio {x:.2f} at tooth {p} is not a gap (a {wheel_name} gap is "
                 f"{e / GAP_TOLERANCE:.1f}-{e * GAP_TOLERANCE:.1f}): "
-                "an edge too many in this revolution (noise or a split tooth beside the gap: raise the "
-                "thresholds or auto_hysteresis), or the wheel is not " + wheel_name)
+                "an edge too many in this revolution (noise, a double edge or a split tooth beside the gap), "
+                "or the wheel is not " + wheel_name)
     if code == GLITCH:
         if tables.wide[p % w.n_teeth]:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio, more than "
-                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap: check the thresholds (a split or "
-                    f"attenuated tooth there) and that the wheel is {wheel_name}")
+                    f"{GAP_TOLERANCE:.2f}x allowed beside the gap (a split or attenuated tooth there, or the "
+                    f"wheel is not {wheel_name})")
         if x > 1.0:
             return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an edge missed "
-                    "before it: a tooth too small for the thresholds, lower them; or a displaced edge)")
-        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise "
-                "through the hysteresis, raise it; or a displaced edge)")
+                    "before it, or a displaced edge)")
+        return (f"tooth glitch: interval into tooth {p} is {x:.2f}x its expected ratio (an extra edge: noise or "
+                "a double edge; or a displaced edge)")
     if code == NONINC:
         return f"non-increasing tooth times at tooth {p}"
     if code == SLIP:
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
-                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution: check the "
-                f"thresholds, and that the mapping's {keys} ({wheel_name}) match the wheel)")
+                f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution, or the "
+                f"wheel is not {wheel_name})")
     return ""
 
 

@@ -177,7 +177,8 @@ def run_process(args: argparse.Namespace) -> int:
         viewer.close()
     summary.tdc_note = tdc_note
     print(format_summary(summary))
-    return 0
+    derived = sum(n for name, n in summary.counts.items() if name != "Marker")
+    return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
 
 
 def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, str]:

@@ -68,6 +68,7 @@ ANNOTATED_MODULES = [
     "crankpress.process",
     "crankpress.process.angle_domain",
     "crankpress.process.calibration",
+    "crankpress.process.cam",
     "crankpress.process.coalesce",
     "crankpress.process.cycle_store",
     "crankpress.process.cycles",
