@@ -192,6 +192,7 @@ class _Table:
 
     def __init__(self, path: Path, m: AngleMap) -> None:
         self.path = path
+        self.text: TextTable | None = None
         if path.suffix.lower() == ".xlsx":
             self._read_xlsx(m)
         else:
@@ -204,7 +205,7 @@ class _Table:
 
     def _read_xlsx(self, m: AngleMap) -> None:
         try:
-            import openpyxl
+            import openpyxl  # type: ignore[import-untyped]
         except ImportError:
             raise SourceError(f"{self.path}: reading .xlsx needs openpyxl: pip install 'crankpress[xlsx]'") from None
         try:
@@ -264,7 +265,7 @@ class _Table:
 
 
 def _cell_error(t: _Table, name: str, j: int, i: int, v: object) -> float:
-    from openpyxl.utils import get_column_letter
+    from openpyxl.utils import get_column_letter  # type: ignore[import-untyped]
 
     raise SourceError(f"{t.path}: sheet {t.sheet!r} cell {get_column_letter(j + 1)}{t.first_line + i} "
                       f"(column {name!r}) holds {v!r}, not a number")

@@ -110,7 +110,7 @@ def _intervals(positions: int, present: Sequence[int]) -> np.ndarray:
     return np.diff(np.concatenate([[p[-1] - positions], p]))
 
 
-def _rotation_key(iv: np.ndarray, k: int):
+def _rotation_key(iv: np.ndarray, k: int) -> tuple:
     """Order of the candidates for tooth 0 (larger wins): interval ratio, teeth until the
     next irregular interval, then the interval sequence from it."""
     n = iv.size

@@ -256,9 +256,10 @@ class PipelineConfig:
         if self.pressure is not None:
             return self.pressure
         cyl = self.cylinders if self.cylinders is not None else range(1, self.geometry.n_cylinders + 1)
-        fine = {} if self.angle_axis is None else {  # the angle path: its samples, when coarser
-            "fine_step_deg": angle_steps_deg(self.angle_axis, self.step_deg, PressureConfig.fine_step_deg)[0]}
-        return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg, **fine,
+        fine_step_deg = PressureConfig.fine_step_deg if self.angle_axis is None else \
+            angle_steps_deg(self.angle_axis, self.step_deg, PressureConfig.fine_step_deg)[0]  # its samples if coarser
+        return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg,
+                              fine_step_deg=fine_step_deg,
                               manifold_channel=MANIFOLD_CHANNEL if self.manifold and self.pegging_method in
                               ("auto", "manifold") else None)
 
@@ -591,10 +592,11 @@ def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
     state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=())
     out: list = []
     for item in (block, revs):
-        assert state.pressure is not None and state.cycles is not None  # set above
+        assert state.pressure is not None  # set above
         p_state, p_out = pressure_step(state.pressure, item)
         state = evolve(state, pressure=p_state)
         if p_out.fine:
+            assert state.cycles is not None  # set above
             c_state, c_out = cycles_step(state.cycles, p_out)
             state = evolve(state, cycles=c_state)
             _cycle_outputs(state, c_out, out)

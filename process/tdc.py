@@ -649,7 +649,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan)
 
 
-def _index_frame_pressure(path: str | Path, *, calibration, engine, step_deg: float):
+def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
+                          engine: EngineDescription | None, step_deg: float) -> tuple:
     """Process ``path`` in the index frame (offset 0): (config, info, continuous pressure or None,
     excluded-revolution details)."""
     from ..recording import blocks as B

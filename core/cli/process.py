@@ -9,8 +9,10 @@ from typing import TYPE_CHECKING
 from .options import add_command, add_input, add_output, add_write_options
 
 if TYPE_CHECKING:
+    from ..engine_description import EngineDescription
     from ..process.calibration import EncoderCalibration
     from ..process.tooth_calibration import ToothCalibration
+    from ..recording.info import RecordingInfo
 
 
 def add_calibrate(sub: argparse._SubParsersAction) -> None:
@@ -181,7 +183,8 @@ def run_process(args: argparse.Namespace) -> int:
     return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
 
 
-def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, str]:
+def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
+                cal: EncoderCalibration | ToothCalibration | None) -> tuple[dict, str]:
     """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``
     from the fired cycles (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), or ``({}, note)``
     when there is no pressure or no usable estimate (every figure is then flagged TDC_UNKNOWN)."""
