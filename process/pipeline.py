@@ -48,8 +48,9 @@ from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
 from ..recording.info import CYLINDER_CHANNEL, MANIFOLD_CHANNEL, AngleAxis, RecordingInfo
-from .angle_domain import angle_stream, keep_block
+from .angle_domain import angle_steps_deg, angle_stream, keep_block
 from .calibration import EncoderCalibration
+from .cam import CamConfig, CamState, cam_edges, cam_from_metadata, cam_phase_deg, cam_revolutions
 from .coalesce import AnalogRun
 from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
@@ -57,7 +58,7 @@ from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges
 from .flags import cycle_flags
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
-from .pressure import PressureConfig, PressureState, pressure_init, pressure_step
+from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
 from .revolutions import Revolutions, RevolutionState, revolutions_step
 from .state import evolve
 from .teeth import TeethState, teeth_init, teeth_step
@@ -123,6 +124,9 @@ class PipelineConfig:
     manifold : bool
         Whether the manifold channel ``p_man`` is read (set by :meth:`with_channels`; only
         for ``pegging_method`` "auto" or "manifold").
+    cam : CamConfig or None
+        Tooth path: the recording's cam signal (:mod:`.cam`), which then decides the cycle
+        phase (the firing TDC) instead of the pressure; None = no cam.
     angle_axis : AngleAxis or None
         The crank-angle axis of an angle-domain recording (``kind = "angle"``): where each
         sample lies, at which speed (:class:`~crankpress.recording.info.AngleAxis`).
@@ -149,6 +153,7 @@ class PipelineConfig:
     intake_bdc_bar: float = 1.0
     cylinders: tuple | None = None
     manifold: bool = True
+    cam: CamConfig | None = None
     angle_axis: AngleAxis | None = None
 
     @classmethod
@@ -197,10 +202,14 @@ class PipelineConfig:
             "counters": counter_origin_from_metadata(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
-            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap)
-        elif kind == "angle":
-            fields.update(angle_axis=info.angle_axis)
+            fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap,
+                          cam=cam_from_metadata(info.metadata))
+        elif kind == "angle":  # its axis is in the convention frame (the mapping's zero): the TDC is known
+            fields.update(angle_axis=info.angle_axis, tdc_offset_deg=0.0)
         fields.update(overrides)
+        if kind == "angle" and fields["angle_axis"] is not None:  # the grid never finer than the file's samples
+            fields["step_deg"] = angle_steps_deg(fields["angle_axis"], fields.get("step_deg", cls.step_deg),
+                                                 PressureConfig.fine_step_deg)[1]
         cfg = cls(**fields)
         if info.analog_channels and cfg.with_pressure:
             try:
@@ -247,7 +256,10 @@ class PipelineConfig:
         if self.pressure is not None:
             return self.pressure
         cyl = self.cylinders if self.cylinders is not None else range(1, self.geometry.n_cylinders + 1)
+        fine_step_deg = PressureConfig.fine_step_deg if self.angle_axis is None else \
+            angle_steps_deg(self.angle_axis, self.step_deg, PressureConfig.fine_step_deg)[0]  # its samples if coarser
         return PressureConfig(cylinder_channels=tuple(f"p_cyl{c}" for c in cyl), grid_step_deg=self.step_deg,
+                              fine_step_deg=fine_step_deg,
                               manifold_channel=MANIFOLD_CHANNEL if self.manifold and self.pegging_method in
                               ("auto", "manifold") else None)
 
@@ -258,7 +270,8 @@ class PipelineConfig:
             return self.cycles
         return CyclesConfig(firing_tdc_deg=self.firing_tdc_deg, pegging_method=self.pegging_method,
                             polytropic_n=self.polytropic_n, intake_bdc_bar=self.intake_bdc_bar,
-                            geometry=self.geometry, cylinders=self.cylinders)
+                            geometry=self.geometry, cylinders=self.cylinders,
+                            phase_from="cam" if self.kind == "teeth" and self.cam is not None else "pressure")
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -325,6 +338,7 @@ class PipelineState:
     reported_excluded: int = 0
     teeth: TeethState | None = None
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
+    cam: CamState | None = None  # tooth path with a cam: its edges until the phase is decided
     angle_blocks: tuple = ()  # angle path: the analogue blocks, processed at the end (pipeline_flush)
 
 
@@ -344,7 +358,8 @@ def pipeline_init(config: PipelineConfig | None = None, timebase_hz: float = 80e
     if cfg.kind == "teeth":  # the wheel (teeth, gap, timer) is known from the first ToothBlock
         if cfg.with_pressure:  # its tooth angles and timer too: set then (samples may come first)
             pressure, cycles = _pressure_stages(cfg, None, timebase_hz)
-        return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles)
+        return PipelineState(cfg, EdgeState(), RevolutionState(), None, pressure, cycles,
+                             cam=CamState() if cfg.cam is not None else None)
     cal = cfg.encoder_calibration()
     ppr = cal.ppr if cal is not None else 360
     marks = _marks_in_frame(cal, ppr, cfg.index_angle_deg)
@@ -365,9 +380,37 @@ def _marks_in_frame(calibration: EncoderCalibration | None, ppr: int, index_deg:
 
 
 def _phase(state: PipelineState) -> float | None:
-    if state.cycles is None:
-        return 0.0  # without pressure the trigger is taken as the firing TDC
+    if state.cycles is None:  # without pressure: the cam's phase, else the trigger is taken as the firing TDC
+        return state.cam.phase_deg if state.cam is not None else 0.0
     return state.cycles.phase_deg
+
+
+def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = None,
+              revs: Revolutions | None = None) -> PipelineState:
+    """Feed the cam's edges or the tooth path's revolutions to the cam (:mod:`.cam`); once it
+    decides the phase, hand it to the cycle stage, which cuts the cycles it holds (into ``out``)."""
+    cam, cam_cfg = state.cam, state.config.cam
+    assert cam is not None and cam_cfg is not None  # called only with a cam
+    if cam.phase_deg is not None:
+        return state
+    if block is not None:
+        cam = cam_edges(cam, block)
+    if revs is not None:
+        cam = cam_revolutions(cam, revs)
+    if state.kin is not None and state.teeth is not None and state.teeth.timer_hz is not None:
+        cam = cam_phase_deg(cam, cam_cfg, state.kin.mark_deg, state.teeth.timer_hz)
+    state = evolve(state, cam=cam)
+    if cam.phase_deg is not None:
+        assert cam.theta_deg is not None  # set with the phase
+        seen = (cam.theta_deg + cam.phase_deg) % 720.0
+        out.append(B.Marker(0.0, "cycle_phase", f"cycle phase from the cam: its edge at {seen:.1f} deg after the "
+                            f"firing TDC of cylinder 1 (edge_deg = {cam_cfg.edge_deg:g})",
+                            "/derived/kinematics", {"phase_deg": f"{cam.phase_deg:g}", "edge_deg": f"{seen:.2f}"}))
+    if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
+        c_state, c_out = cycles_step(evolve(state.cycles, phase_deg=cam.phase_deg), PressureOut())
+        state = evolve(state, cycles=c_state)
+        _cycle_outputs(state, c_out, out)
+    return state
 
 
 def _kinematics_block(grid: CrankGrid, offset_deg: float) -> B.Kinematics:
@@ -421,6 +464,12 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
                 return state, out
         elif isinstance(block, (B.AnalogBlock, AnalogRun)):
             grids, item = [], block
+        elif (isinstance(block, B.CounterBlock) and state.cam is not None and state.config.cam is not None
+              and block.channel == state.config.cam.channel):
+            state = _cam_step(state, out, block=block)
+            if state.held:
+                state = _release_kinematics(state, [], out)
+            return state, out
         else:
             return state, out
     elif isinstance(block, B.CounterBlock):
@@ -487,7 +536,10 @@ def _tooth_step(state: PipelineState, block: B.ToothBlock,
     revs = on_adc_time_base(revs, origin or 0)
     assert kin is not None  # started at the first ToothBlock above
     kin, grids = kinematics_step(kin, revs)
-    return evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin), revs, grids
+    state = evolve(state, teeth=teeth_state, kin=kin, tooth_origin=origin)
+    if state.cam is not None:
+        state = _cam_step(state, out, revs=revs)
+    return state, revs, grids
 
 
 def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
@@ -497,6 +549,10 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         return _angle_flush(state)
     if state.kin is None:  # tooth path without a single ToothBlock
         return state, out
+    if state.teeth is not None and not state.teeth.synced:
+        out.append(B.Marker(0.0, "no_revolution", f"the tooth wheel ({state.teeth.crank_wheel.name}) never "
+                            "synchronised: no gap where the gap flag and the interval ratio agree, so no revolution "
+                            "and nothing derived", "/derived/kinematics"))
     kin_state, grids = kinematics_flush(state.kin)
     state = evolve(state, kin=kin_state)
     if state.cycles is not None:
@@ -504,13 +560,18 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
         state = evolve(state, cycles=c_state)
         _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
-        if state.config.kind == "encoder" or (state.pressure is not None and state.pressure.col):
+        cam = " (no cam edge inside a valid revolution)" if state.cam is not None else ""
+        if state.config.kind == "encoder" or state.cycles is None or (state.pressure is not None
+                                                                       and state.pressure.col):
             # (no samples at all: a wheel alone)
             out.append(B.Marker(0.0, "no_firing_tdc",
-                                "the firing TDC was never decided; kinematics left in the trigger frame",
+                                f"the firing TDC was never decided{cam}; kinematics left in the trigger frame",
                                 "/derived/kinematics"))
-        assert state.cycles is not None  # _phase is None only with the cycle stage
-        state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
+        if state.cycles is not None:
+            state = evolve(state, cycles=evolve(state.cycles, phase_deg=0.0))
+        else:
+            assert state.cam is not None  # _phase is None without the cycle stage only while the cam waits
+            state = evolve(state, cam=evolve(state.cam, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
     return state, out
 
@@ -531,10 +592,11 @@ def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
     state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=())
     out: list = []
     for item in (block, revs):
-        assert state.pressure is not None and state.cycles is not None  # set above
+        assert state.pressure is not None  # set above
         p_state, p_out = pressure_step(state.pressure, item)
         state = evolve(state, pressure=p_state)
         if p_out.fine:
+            assert state.cycles is not None  # set above
             c_state, c_out = cycles_step(state.cycles, p_out)
             state = evolve(state, cycles=c_state)
             _cycle_outputs(state, c_out, out)

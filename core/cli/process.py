@@ -9,8 +9,10 @@ from typing import TYPE_CHECKING
 from .options import add_command, add_input, add_output, add_write_options
 
 if TYPE_CHECKING:
+    from ..engine_description import EngineDescription
     from ..process.calibration import EncoderCalibration
     from ..process.tooth_calibration import ToothCalibration
+    from ..recording.info import RecordingInfo
 
 
 def add_calibrate(sub: argparse._SubParsersAction) -> None:
@@ -177,19 +179,25 @@ def run_process(args: argparse.Namespace) -> int:
         viewer.close()
     summary.tdc_note = tdc_note
     print(format_summary(summary))
-    return 0
+    derived = sum(n for name, n in summary.counts.items() if name != "Marker")
+    return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
 
 
-def _tdc_offset(args: argparse.Namespace, info, override, cal) -> tuple[dict, str]:
+def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
+                cal: EncoderCalibration | ToothCalibration | None) -> tuple[dict, str]:
     """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``
     from the fired cycles (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), or ``({}, note)``
     when there is no pressure or no usable estimate (every figure is then flagged TDC_UNKNOWN)."""
     from ..process.tdc import TdcError, find_fired_tdc_offset
 
     stated = (override or info.engine).tdc_offset_deg
-    if stated is not None or not info.analog_channels:
+    if stated is not None or info.chain == "angle":  # angle: the axis states TDC
         return {}, ""
     frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    if not info.analog_channels:
+        note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
+                f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
+        return {}, note
     try:
         res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
         why = res.usable()

@@ -266,7 +266,10 @@ def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
         got = np.mod(_ticks(imp, r).astype(np.int64) - int(_ticks(imp, "rev")[0]), 2**32) / tb
         assert got.shape == t_edges[r].shape
         assert np.abs(got - t_edges[r]).max() <= 1 / tb + q  # counter tick + analyser quantisation
-    assert main(["process", str(out), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    # the simulator states its index angle; the edge list does not: process it in the same frame
+    (tmp_path / "e.toml").write_text(f"[engine]\ntdc_offset_deg = {CFG.encoder.index_angle_deg}\n")
+    assert main(["process", str(out), "-o", str(tmp_path / "la_p.mcap"), "--engine", str(tmp_path / "e.toml"),
+                 "-q"]) == 0
     a = open_recording(d / "run_p.mcap").blocks("/derived/kinematics")
     b = open_recording(tmp_path / "la_p.mcap").blocks("/derived/kinematics")
     wa, wb = _cat(a, "omega_rad_s"), _cat(b, "omega_rad_s")
@@ -306,7 +309,7 @@ def _doc_tomls(section):
 
 
 def test_the_text_mappings_of_the_docs_work(tmp_path):
-    bench, edges = _doc_tomls("Text and CSV exports")
+    bench, edges, *_ = _doc_tomls("Text and CSV exports")  # then the edge-list case (tests/cli/test_edge_lists.py)
     n = 4000
     t = np.arange(n) * 5e-5
     deg = (4291967296 + np.arange(n // 2) * 13333) % 2**32

@@ -12,10 +12,13 @@ import numpy as np
 
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.ecu import ToothWheelConfig
 from crankpress.acquire.sim.pickup import PickupConfig, pickup_from_truth
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.recording import blocks as B
 from crankpress.recording.reader import open_recording
+
+from .edge_lists import half_moon_edges, truth_arrays, wheel_edges, with_double_edges, write_logic_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 TB_HZ = 80e6
@@ -149,6 +152,38 @@ def bench_csv(path: Path) -> None:
         np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.8f", "%.4f", "%.4f", "%.6f"))
 
 
+def angle_csv(path: Path) -> None:
+    """Case 5's angle-domain export: the pegged (absolute) pressure of a simulated 3-cylinder
+    engine at 1600 rpm, 1 deg steps, one row per angle, the cycles stacked with a cycle column."""
+    from crankpress.process.offline import process_recording
+
+    raw, der = path.with_name("_angle_source.mcap"), path.with_name("_angle_source_p.mcap")
+    record(SimTestBed(speed_rpm=1600, load_nm=25, cycles=6, seed=7), raw, progress=False)
+    process_recording(raw, der, step_deg=1.0, progress=False, pegging_method="polytropic")
+    cp = sorted((b for _, _, b in open_recording(der).iter_messages(["/derived/pressure"])), key=lambda b: b.cycle)
+    with open(path, "w") as f:
+        f.write("cycle,Crank angle [deg],P1 [bar],P2 [bar],P3 [bar]\n")
+        for b in cp:
+            theta = b.theta0_deg - 720 * b.cycle + b.step_deg * np.arange(b.pressure_bar.shape[0])
+            np.savetxt(f, np.column_stack([np.full(theta.size, b.cycle), theta, b.pressure_bar]), delimiter=",",
+                       fmt=("%d", "%.1f", "%.5f", "%.5f", "%.5f"))
+
+
+#: The edge-list case (docs: logic.toml): the simulator's three-cylinder engine at 3200 rpm, a
+#: 36-1 wheel (reference tooth 77 deg after firing TDC) whose tooth before the gap rises 0.45
+#: pitch late, a 3 us double edge every 50 teeth, a half-moon cam rising 100 deg after firing TDC.
+LOGIC_WHEEL = {"teeth": 36, "missing": 1, "first_tooth_deg": 77.0}
+LOGIC_CAM_DEG = 100.0
+
+
+def logic_csv(path: Path) -> tuple:
+    """The edge-list case's capture; returns the truth (angle, time, speed) and the glitches added."""
+    truth = truth_arrays(SimTestBed(speed_rpm=3200, load_nm=15, cycles=14, seed=8).blocks())
+    rise, fall, n = with_double_edges(*wheel_edges(truth, ToothWheelConfig(**LOGIC_WHEEL), late_rising_beside_gap=0.45))
+    write_logic_csv(path, {"Crank": (rise, fall), "Cam": half_moon_edges(truth, LOGIC_CAM_DEG)})
+    return truth, n
+
+
 def make_walkthrough_files(rec_dir: Path) -> None:
     """Every input file of the walk-through (data and mappings) in ``rec_dir``."""
     rec_dir.mkdir(parents=True, exist_ok=True)
@@ -156,5 +191,7 @@ def make_walkthrough_files(rec_dir: Path) -> None:
     bed3_motored(rec_dir / "bed3_motored.mcap")
     scope_txt(rec_dir / "scope.txt")
     bench_csv(rec_dir / "bench.csv")
+    angle_csv(rec_dir / "angle.csv")
+    logic_csv(rec_dir / "logic.csv")
     for name, text in doc_files().items():
         (rec_dir / name).write_text(text)
