@@ -21,7 +21,12 @@ Times count from the first data row of the imported file. Sampled data (analogue
 ``[sampled.*]``) need a uniform sample rate: ``[csv] sample_rate_hz``, or the
 ``time_column`` (in ``time_unit``): the rate is taken over the uniform start of its first
 100 001 rows, and every step of the whole column must stay within 1 % of it; the first
-line that departs is named.
+line that departs is named. A column printed more coarsely than 1 % of its step (72 kHz
+printed to 1 us: steps of 13 and 14 us) is taken at its printed precision
+(:func:`time_quantum`): the rate is the least-squares slope of its uniform start, every
+step must lie within one quantum of ``1 / rate``, and every row within one quantum (plus
+what the rate's own uncertainty adds over the rows) of the uniform time line from row 0,
+so the mean rate over the whole file agrees too.
 """
 
 from __future__ import annotations
@@ -56,6 +61,10 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: not depend on how the file is cut into blocks).
 RATE_ROWS = 100_001
 _UNIFORM_TOL = 0.01
+#: Decimal places searched for the printed precision of a time column (``time_quantum``).
+_MAX_DECIMALS = 15
+_EPS = float(np.finfo(np.float64).eps)
+_STATE_RATE = "if they are, and the column only rounds their times, state the rate: [csv] sample_rate_hz = ..."
 
 
 class CsvSource(MappedFileSource):
@@ -93,6 +102,9 @@ class CsvSource(MappedFileSource):
             raise SourceError("mapping: [edges.*] need the time of each row: [csv] time_column = \"...\"")
         self.t_first_s = None
         self._fs = None
+        self._quantum_s = 0.0  # the time column's printed precision, when it decides the rate (else 0)
+        self._quantum_rows = 1  # the rows the rate was fitted over, then
+        self.time_notes: list[str] = []  # how the rate was taken from the time column, said at import
         sampled_roles = self.map.analog_channels or self.map.sampled
         if sampled_roles:
             self._fs = self._sample_rate()
@@ -119,7 +131,7 @@ class CsvSource(MappedFileSource):
         table.index(self.time_column, "csv.time_column")
         return table
 
-    def _head_time(self) -> np.ndarray:
+    def _head_time(self, *, as_printed: bool = False) -> np.ndarray:
         got, n = [], 0
         for _, d in self.table.chunks([self.time_column]):
             got.append(d[self.time_column])
@@ -127,7 +139,7 @@ class CsvSource(MappedFileSource):
             if n >= RATE_ROWS:
                 break
         t = np.concatenate(got)[:RATE_ROWS] if got else np.zeros(0)
-        return t * self.time_scale
+        return t if as_printed else t * self.time_scale
 
     def _sample_rate(self) -> float:
         fs = self.map.csv.get("sample_rate_hz")
@@ -141,7 +153,8 @@ class CsvSource(MappedFileSource):
         if self.time_column is None:
             raise SourceError("mapping: sampled columns need a sample rate: [csv] time_column = \"...\" or "
                               "sample_rate_hz = ...")
-        t = self._head_time()
+        printed = self._head_time(as_printed=True)
+        t = printed * self.time_scale
         if t.size < 2:
             raise SourceError(f"{self.path}: time column {self.time_column!r} has {t.size} row(s); at least 2 are "
                               "needed for the sample rate")
@@ -150,13 +163,35 @@ class CsvSource(MappedFileSource):
         step = float(np.median(dt))
         if not step > 0:
             raise SourceError(f"{self.path}: time column {self.time_column!r} does not increase over its first "
-                              f"{t.size} rows")
+                              f"{t.size} rows; {_STATE_RATE}")
         off = np.flatnonzero(np.abs(dt - step) > _UNIFORM_TOL * step)
+        q = time_quantum(printed) * self.time_scale
+        # the column's printed precision decides only where it alone makes the steps depart
+        quantised = bool(off.size) and q > _UNIFORM_TOL * step and abs(dt[off[0]] - step) <= _quantum_tol(q, step)
+        if quantised:
+            off = np.flatnonzero(np.abs(dt - step) > _quantum_tol(q, step))
         k = int(off[0]) if off.size else dt.size  # the uniform stretch before any departure (reported later)
         if k == 0:
             raise SourceError(f"{self.path}: line {self.table.header_lines + 2}: time column {self.time_column!r} "
-                              f"steps by {dt[0]:.9g} s, its usual step is {step:.9g} s: the samples are not uniform")
-        return k / float(t[k] - t[0])
+                              f"steps by {dt[0]:.9g} s, its usual step is {step:.9g} s: the samples are not uniform; "
+                              f"{_STATE_RATE}")
+        if not quantised:
+            return k / float(t[k] - t[0])
+        i = np.arange(k + 1, dtype=np.float64) - k / 2
+        fs = float(i @ i) / float(i @ (t[:k + 1] - t[:k + 1].mean()))  # 1 / least-squares step
+        if q * fs >= 1:
+            raise SourceError(f"{self.path}: time column {self.time_column!r} is printed to {q:.9g} s, no finer than "
+                              f"its step of about {1 / fs:.9g} s: too coarse to give the sample rate; state the rate: "
+                              "[csv] sample_rate_hz = ...")
+        self._quantum_s, self._quantum_rows = q, k
+        unit = self.map.csv.get("time_unit", "s")
+        steps = np.unique(np.round(np.diff(printed[:k + 1]) / (q / self.time_scale)))
+        shown = " and ".join(f"{v * q / self.time_scale:.9g}" for v in steps[:3]) + (" ..." if steps.size > 3 else "")
+        self.time_notes.append(f"csv.time_column {self.time_column!r} is printed to {q / self.time_scale:.9g} "
+                               f"{unit} (steps of {shown} {unit}): {fs:.9g} Hz from the least-squares step of its "
+                               f"first {k + 1} rows, every row checked against it within that precision "
+                               "([csv] sample_rate_hz = ... states a rate instead)")
+        return fs
 
     # -- source contract ---------------------------------------------------------
     def metadata(self) -> dict:
@@ -246,23 +281,84 @@ class CsvSource(MappedFileSource):
         yield from e.feed(np.zeros(0), np.zeros(0), final=True)
 
 
+def time_quantum(t: np.ndarray) -> float:
+    """The precision a time column is printed to, in its own unit (0: no coarser than float64).
+
+    The larger of two: the printed digits, the largest ``10**-d`` of which every value is a
+    whole multiple (``%.6f`` seconds: 1e-6; whole microseconds: 1), and the step quantum, the
+    smallest difference between the column's distinct steps when every step is a whole
+    multiple of it (the ticks of a timer that is not decimal). ``t`` is the column as read,
+    before ``time_unit`` scales it.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    if t.size < 2 or not np.isfinite(t).all():
+        return 0.0
+    top = float(np.max(np.abs(t)))
+    digits = 0.0
+    for d in range(_MAX_DECIMALS + 1):
+        x = t * 10.0**d
+        if max(top * 10.0**d, 1.0) * 16 * _EPS > 1e-3:
+            break  # float64 no longer resolves this decimal
+        if np.all(np.abs(x - np.rint(x)) <= 16 * _EPS * np.maximum(np.abs(x), 1.0)):
+            digits = 10.0**-d
+            break
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    noise = 64 * _EPS * top + 1e-9 * abs(step)  # what float64 leaves of a step of exact values
+    u = np.sort(dt[dt > 0])
+    distinct = u[np.concatenate([[True], np.diff(u) > noise])] if u.size else u
+    if not step > 0 or distinct.size < 2:
+        return digits
+    q = float(np.min(np.diff(distinct)))
+    n = distinct / q
+    return max(digits, q) if np.all(np.abs(n - np.rint(n)) * q <= noise) else digits
+
+
+def _quantum_tol(q: float, step: float) -> float:
+    """How far a step of a column printed to ``q`` may stray from the true step (float64 slack included)."""
+    return q * (1 + 1e-9) + 1e-9 * step
+
+
 class _UniformTime:
-    """Checks that every step of the time column is within 1 % of ``1 / fs``, across blocks."""
+    """Checks, across blocks, that every step of the time column is within 1 % of ``1 / fs``.
+
+    A column whose printed precision decided the rate (``src._quantum_s``) is checked at that
+    precision instead: every step within one quantum of ``1 / fs``, every row within one
+    quantum of row 0 plus ``i / fs`` (widened by the rate's uncertainty over its fit rows).
+    """
 
     def __init__(self, src: CsvSource, fs: float) -> None:
         self.src, self.dt = src, 1.0 / fs
+        self.q = src._quantum_s
+        self.fit_rows = src._quantum_rows
+        self.tol = _quantum_tol(self.q, self.dt) if self.q else _UNIFORM_TOL * self.dt
         self.prev: float | None = None
+        self.rows = 0
 
     def feed(self, t_s: np.ndarray, first_line: int) -> None:
         t = t_s if self.prev is None else np.concatenate([[self.prev], t_s])
-        bad = np.flatnonzero(np.abs(np.diff(t) - self.dt) > _UNIFORM_TOL * self.dt)
+        bad = np.flatnonzero(np.abs(np.diff(t) - self.dt) > self.tol)
         if bad.size:
             k = int(bad[0]) + (0 if self.prev is None else -1)  # row index in this block of the later sample
             line = first_line + k + 1
             step = float(np.diff(t)[bad[0]])
+            within = f"within its printed precision {self.q:.9g} s" if self.q else "within 1 %"
             raise SourceError(f"{self.src.path}: line {line}: time column {self.src.time_column!r} steps by "
                               f"{step:.9g} s, not {self.dt:.9g} s (1 / {1 / self.dt:.9g} Hz, from its first rows) "
-                              "within 1 %: the samples are not uniform (a gap, a restart?)")
+                              f"{within}: the samples are not uniform (a gap, a restart?); {_STATE_RATE}")
+        if self.q and t_s.size:
+            i = self.rows + np.arange(t_s.size, dtype=np.float64)
+            dev = t_s - i * self.dt
+            allowed = self.q * (1 + 1.5 * i / self.fit_rows) + 64 * _EPS * np.abs(t_s) + 1e-9 * self.dt
+            far = np.flatnonzero(np.abs(dev) > allowed)
+            if far.size:
+                j = int(far[0])
+                raise SourceError(f"{self.src.path}: line {first_line + j}: time column {self.src.time_column!r} "
+                                  f"reads {t_s[j]:.9g} s after row 0, {dev[j]:.3g} s off row {int(i[j])} / "
+                                  f"{1 / self.dt:.9g} Hz (the rate of its first rows), more than its printed "
+                                  f"precision {self.q:.9g} s allows: the mean rate over the file is not that rate "
+                                  f"(a drifting clock?); {_STATE_RATE}")
+        self.rows += t_s.size
         if t_s.size:
             self.prev = float(t_s[-1])
 

@@ -334,6 +334,8 @@ def run_import(args: argparse.Namespace) -> int:
     for name, count in sorted(summary.counts.items()):
         print(f"  {name:<16} {count:>7} blocks")
     _print_stream_counts(source)
+    for line in getattr(source, "time_notes", ()):  # how a text file's time column gave the rate
+        print(f"  {line}")
     print(f"next: crankpress info {args.output}")
     return 0
 

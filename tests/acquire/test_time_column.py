@@ -1,0 +1,177 @@
+"""Time columns as exports print them: a column rounded to its printed precision gives the
+sample rate (72 kHz printed to 1 us: steps of 13 and 14 us); a real gap or a drifting rate is
+still refused, naming ``sample_rate_hz``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers.own_data_files import BENCH_CFG, _square
+
+from crankpress.acquire.csv_import import CsvSource, time_quantum
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.acquire.sources import SourceError
+from crankpress.cli import main
+from crankpress.process.offline import measured_speed_rpm
+from crankpress.recording import blocks as B
+from crankpress.recording.reader import open_recording
+
+FS = 72e3
+RPM = 1200.0
+MAPPING = """[csv]
+time_column = "Time [s]"
+{extra}
+[sampled.rev]
+kind = "encoder"
+column = "TDC [V]"
+low = 1.0
+high = 4.0
+
+[sampled.deg]
+kind = "encoder"
+column = "Encoder A [V]"
+low = 1.0
+high = 4.0
+
+[analog.channels.p_cyl1]
+column = "Pressure [V]"
+unit = "bar"
+unit_per_volt = 15.0
+"""
+
+
+def _times(n, fs, decimals, scale=1.0):
+    """Sample times ``i / fs`` in units of ``scale`` seconds, as ``%.{decimals}f`` prints them."""
+    return [f"{x:.{decimals}f}" for x in np.arange(n) / fs / scale]
+
+
+def _pressure_file(path, times, header="Time [s]"):
+    rows = "".join(f"{t},{np.sin(i / 50):.5f}\n" for i, t in enumerate(times))
+    path.write_text(f"{header},Pressure [V]\n" + rows)
+    return path
+
+
+def _map(path, unit="s", column="Time [s]"):
+    path.write_text(f'[csv]\ntime_column = "{column}"\ntime_unit = "{unit}"\n'
+                    '[analog.channels.p_cyl1]\ncolumn = "Pressure [V]"\n')
+    return path
+
+
+@pytest.fixture(scope="module")
+def bench72(tmp_path_factory):
+    """A 72 kHz bench export (sampled 1 ppr and 360 ppr tracks, cylinder 1's volts), time printed
+    to 1 us, and the true crank speed (revolutions over time of the simulator's index edges)."""
+    d = tmp_path_factory.mktemp("t72")
+    cfg = BENCH_CFG.replace(adc={"channels": ("p_cyl1",), "sample_rate_hz": FS})
+    bed = SimTestBed(cfg, speed_rpm=RPM, load_nm=25, cycles=6, seed=3, keep_edge_times=True)
+    blocks = list(bed.blocks())
+    adc = [b for b in blocks if isinstance(b, B.AnalogBlock)]
+    ch = adc[0].channels[0]
+    p_volts = np.concatenate([b.codes for b in adc])[:, 0] * ch.volts_per_code + ch.volts_offset
+    t = np.arange(p_volts.size) / FS
+    rev, deg = bed.truth_edge_times_s("rev"), bed.truth_edge_times_s("deg")
+    period = float(np.median(np.diff(deg)))
+    rng = np.random.default_rng(5)
+    enc = _square(t, deg, 0.5 * period, 0.6 / FS) + rng.normal(0, 0.05, t.size)
+    tdc = _square(t, rev, 3.0 * period, 0.6 / FS) + rng.normal(0, 0.05, t.size)
+    with open(d / "bench72.csv", "w") as f:
+        f.write("Time [s],Encoder A [V],TDC [V],Pressure [V]\n")
+        np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.6f", "%.4f", "%.4f", "%.6f"))
+    inside = rev[(rev > 0) & (rev < t[-1])]
+    return d, 60.0 * (inside.size - 1) / (inside[-1] - inside[0])
+
+
+def test_printed_precision_of_a_time_column():
+    i = np.arange(2000)
+    assert time_quantum(np.array([float(f"{x:.6f}") for x in i / FS])) == 1e-6
+    assert time_quantum(np.rint(i / FS * 1e6)) == 1.0  # whole microseconds
+    assert time_quantum(np.array([float(f"{x:.3f}") for x in i / 30e3 * 1e3])) == 1e-3  # ms, 3 decimals
+    ticks = np.rint(i / FS * 1.024e6) / 1.024e6  # a 1.024 MHz timer, printed in full
+    assert time_quantum(ticks) == pytest.approx(1 / 1.024e6, rel=1e-9)
+    assert time_quantum(i / FS) == 0.0  # printed in full: no quantum coarser than float64
+    jitter = i / FS + np.random.default_rng(0).normal(0, 1e-8, i.size)
+    assert time_quantum(jitter) == 0.0
+
+
+def test_72_khz_printed_to_1_us_imports_with_its_rate(bench72, capsys):
+    d, true_rpm = bench72
+    data = d / "bench72.csv"
+    dt_us = np.diff(np.loadtxt(data, delimiter=",", skiprows=1, usecols=0, max_rows=2000)) * 1e6
+    assert set(np.rint(dt_us).astype(int)) == {13, 14}  # what the old 1 % rule refused
+    (d / "m.toml").write_text(MAPPING.format(extra=""))
+    src = CsvSource(data, d / "m.toml")
+    assert src._fs == pytest.approx(FS, rel=1e-6)
+    out = d / "imp.mcap"
+    assert main(["import", str(data), "--map", str(d / "m.toml"), "-o", str(out), "--overwrite", "-q"]) == 0
+    said = capsys.readouterr().out
+    assert "csv.time_column 'Time [s]' is printed to 1e-06 s (steps of 1.3e-05 and 1.4e-05 s)" in said, said
+    rec = open_recording(out)
+    fs = rec.metadata["csv"]["sample_rate_hz"]
+    assert abs(fs / FS - 1) < 1e-6, fs
+    assert rec.blocks("/raw/adc")[0].sample_rate_hz == fs
+    (d / "m_stated.toml").write_text(MAPPING.format(extra=f"sample_rate_hz = {FS!r}"))
+    ref = d / "stated.mcap"
+    assert main(["import", str(data), "--map", str(d / "m_stated.toml"), "-o", str(ref), "--overwrite", "-q"]) == 0
+    rpm, rpm_stated = measured_speed_rpm(rec), measured_speed_rpm(open_recording(ref))
+    print(f"72 kHz at 1 us: fs {fs:.6f} Hz ({fs / FS - 1:+.1e}), speed {rpm:.5f} rpm, stated rate {rpm_stated:.5f}, "
+          f"truth {true_rpm:.5f}")
+    assert abs(rpm / rpm_stated - 1) < 2e-6
+    assert abs(rpm / true_rpm - 1) < 2e-4  # the edges of 10-sample pulses, not the rate
+    speeds = []
+    for raw in (out, ref):
+        assert main(["process", str(raw), "-o", str(raw.with_name(raw.stem + "_p.mcap")), "-q", "--overwrite"]) == 0
+        speeds.append(measured_speed_rpm(open_recording(raw.with_name(raw.stem + "_p.mcap"))))
+    print(f"processed: {speeds[0]:.5f} rpm, with the rate stated {speeds[1]:.5f} rpm")
+    assert abs(speeds[0] / speeds[1] - 1) < 2e-6
+
+
+def test_a_real_gap_in_a_quantised_column_is_refused_naming_the_line(tmp_path):
+    times = _times(3000, FS, 6)
+    del times[1500]  # one sample lost: a step of 27 or 28 us
+    p = _pressure_file(tmp_path / "gap.csv", times)
+    with pytest.raises(SourceError, match=r"gap\.csv: line 1502: time column 'Time \[s\]' steps by 2\.[78]e-05 s, "
+                                          r"not 1\.3888\d*e-05 s \(1 / 7200\d\.?\d* Hz, from its first rows\) within "
+                                          r"its printed precision 1e-06 s: the samples are not uniform .*"
+                                          r"state the rate: \[csv\] sample_rate_hz"):
+        list(CsvSource(p, _map(tmp_path / "m.toml")).blocks())
+    times = _times(3000, FS, 6)
+    times[1000] = times[999]  # a repeated row
+    p = _pressure_file(tmp_path / "repeat.csv", times)
+    with pytest.raises(SourceError, match=r"repeat\.csv: line 1002: .*steps by 0 s.*sample_rate_hz"):
+        list(CsvSource(p, _map(tmp_path / "m.toml")).blocks())
+
+
+def test_a_drifting_rate_is_refused_naming_sample_rate_hz(tmp_path):
+    """Every step within 1 us of 1 / 72 kHz, but the rate 1e-4 higher after the first
+    100 001 rows: the mean rate over the file is not the rate of its start."""
+    n = 130_000
+    t = np.arange(n) / FS
+    late = np.arange(n) >= 100_001
+    t[late] = t[100_000] + (np.arange(n)[late] - 100_000) / (FS * (1 + 1e-4))
+    p = _pressure_file(tmp_path / "drift.csv", [f"{x:.6f}" for x in t])
+    with pytest.raises(SourceError, match=r"drift\.csv: line \d+: time column 'Time \[s\]' reads .* more than its "
+                                          r"printed precision 1e-06 s allows: the mean rate over the file is not "
+                                          r"that rate .*\[csv\] sample_rate_hz"):
+        list(CsvSource(p, _map(tmp_path / "m.toml")).blocks())
+    steps = np.diff([float(f"{x:.6f}") for x in t]) * 1e6
+    assert np.all(np.abs(steps - 1e6 / FS) < 1.0 + 1e-6)  # no single step gives it away
+
+
+@pytest.mark.parametrize("fs, decimals, unit, scale", [
+    (100e3, 0, "us", 1e-6),    # whole microseconds, every step 10 us
+    (10e3, 3, "ms", 1e-3),     # ms with 3 decimals, every step 0.100 ms
+    (30e3, 3, "ms", 1e-3),     # ms with 3 decimals: steps of 0.033 and 0.034 ms
+    (44.1e3, 5, "s", 1.0),     # s with 5 decimals: steps of 20 and 30 us
+])
+def test_other_rates_and_units(tmp_path, fs, decimals, unit, scale):
+    n = 20_000
+    header = f"Time [{unit}]"
+    p = _pressure_file(tmp_path / "t.csv", _times(n, fs, decimals, scale), header=header)
+    src = CsvSource(p, _map(tmp_path / "m.toml", unit=unit, column=header))
+    rows = sum(len(b) for b in src.blocks())
+    steps = np.unique(np.round(np.diff([float(x) for x in _times(n, fs, decimals, scale)]), 9))
+    print(f"{fs:g} Hz printed to {10.0**-decimals:g} {unit} (steps {steps}): fs {src._fs:.6f} Hz "
+          f"({src._fs / fs - 1:+.1e}); {src.time_notes}")
+    assert rows == n
+    assert abs(src._fs / fs - 1) < (1e-12 if steps.size == 1 else 1e-6)
+    assert bool(src.time_notes) == (steps.size > 1)  # said only where the printed precision decided
