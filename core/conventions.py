@@ -75,6 +75,23 @@ def rad_s_to_rpm(omega_rad_s: float | np.ndarray) -> float | np.ndarray:
     return omega_rad_s * 60.0 / (2.0 * math.pi)
 
 
+def revolutions_per_time_rpm(angle_deg: float, time_s: float) -> float:
+    """Crank speed as a test bed means it: the angle turned (deg) over the time it took (s), rpm.
+
+    On uneven rotation (cranking, a coast-down, a stroke's torque pulses) this is below the
+    mean of omega over angle samples, which weights the fast stretches more: over equal
+    angle steps, revolutions per time is the harmonic mean of omega
+    (:func:`speed_over_angle_rpm`).
+    """
+    return angle_deg / 6.0 / time_s
+
+
+def speed_over_angle_rpm(omega_rad_s: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Revolutions per time, rpm, of a stretch sampled at equal crank-angle steps: the time it
+    takes is the sum of ``step / omega``, so the speed is the harmonic mean of omega."""
+    return rad_s_to_rpm(1.0 / np.mean(1.0 / np.asarray(omega_rad_s), axis=axis))
+
+
 def wrap_local_deg(theta_deg: float | np.ndarray) -> np.ndarray:
     """Wrap an angle (deg) into the cylinder-local range [-360, 360)."""
     return np.mod(np.asarray(theta_deg) + 360.0, CYCLE_DEG) - 360.0

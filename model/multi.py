@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..conventions import speed_over_angle_rpm
 from .workflow import Bundle, EstimatorKey, Split
 
 if TYPE_CHECKING:
@@ -157,8 +158,9 @@ def multi_split(sets: Sequence[CycleSet], *, n_train: int, n_val: int, gap: int,
 # ---------------------------------------------------------------- validity range
 
 def cycle_speed_rpm(cs: CycleSet) -> np.ndarray:
-    """Mean crank speed of every cycle, rpm."""
-    return np.mean(cs.omega_rad_s, axis=1) * 60.0 / (2.0 * np.pi)
+    """Crank speed of every cycle as revolutions per time, rpm (the harmonic mean of its omega
+    over the cycle's equal angle steps)."""
+    return speed_over_angle_rpm(cs.omega_rad_s, axis=1)
 
 
 def recording_load_nm(cs: CycleSet) -> float | None:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm import tqdm
 
+from ..conventions import rad_s_to_rpm, revolutions_per_time_rpm
 from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo
@@ -239,9 +240,10 @@ def describe_pressure(pressure: dict) -> str:
 
 
 def measured_speed_rpm(rec: Recording) -> float | None:
-    """Mean crank speed of a recording, rpm, measured from its data: the 1 ppr edges of a raw
-    encoder recording (revolutions over their time span) or the derived kinematics of a
-    processed one; None when it has neither."""
+    """Crank speed of a recording as revolutions per time, rpm, measured from its data: the
+    1 ppr edges of a raw encoder recording (revolutions over their time span) or the derived
+    kinematics of a processed one (the angle of every segment over its time span); None when
+    it has neither. :func:`mean_omega_over_angle_rpm` is the mean over angle samples."""
     from .edges import EdgeState, edges_step
 
     topics = {t.topic for t in rec.topics()}
@@ -258,10 +260,24 @@ def measured_speed_rpm(rec: Recording) -> float | None:
         if n >= 2 and first is not None and last is not None and last > first:
             return 60.0 * (n - 1) / (last - first)
     if "/derived/kinematics" in topics:
-        omega = [b.omega_rad_s for b in read_blocks(rec, ["/derived/kinematics"]) if isinstance(b, B.Kinematics)]
-        if omega:
-            return float(np.mean(np.concatenate(omega))) * 60.0 / (2.0 * np.pi)
+        spans: dict[int, list] = {}  # segment -> [first angle, first time, last angle, last time]
+        for b in read_blocks(rec, ["/derived/kinematics"]):
+            if isinstance(b, B.Kinematics) and len(b):
+                first, last = b.first_index * b.step_deg, (b.first_index + len(b) - 1) * b.step_deg
+                s = spans.setdefault(b.segment, [first, float(b.t_s[0]), last, float(b.t_s[-1])])
+                s[2], s[3] = last, float(b.t_s[-1])
+        angle = sum(s[2] - s[0] for s in spans.values())
+        time = sum(s[3] - s[1] for s in spans.values())
+        if time > 0:
+            return revolutions_per_time_rpm(angle, time)
     return None
+
+
+def mean_omega_over_angle_rpm(rec: Recording) -> float | None:
+    """The mean of the derived kinematics' omega over its angle samples, rpm (None without
+    them); above the revolutions per time of :func:`measured_speed_rpm` on uneven rotation."""
+    omega = [b.omega_rad_s for b in read_blocks(rec, ["/derived/kinematics"]) if isinstance(b, B.Kinematics)]
+    return float(rad_s_to_rpm(np.mean(np.concatenate(omega)))) if omega else None
 
 
 def format_summary(s: ProcessSummary) -> str:

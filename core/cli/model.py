@@ -259,13 +259,13 @@ def cycles_with_engine(args: argparse.Namespace, cs: CycleSet) -> CycleSet:
 
 def test_point_text(cs: CycleSet) -> str:
     """``1000 rpm, 10 Nm`` from the recording's test point; the speed measured from the cycles
-    (mean crank speed) when the recording does not say, the load ``? Nm`` then."""
-    import numpy as np
+    (revolutions per time) when the recording does not say, the load ``? Nm`` then."""
+    from ..conventions import speed_over_angle_rpm
 
     tp = cs.metadata.get("test_point", {}) or {}
     speed = tp.get("speed_rpm")
     if speed is None:
-        speed_text = f"{float(np.mean(cs.omega_rad_s)) * 60.0 / (2.0 * np.pi):.0f} rpm measured"
+        speed_text = f"{float(speed_over_angle_rpm(cs.omega_rad_s.ravel())):.0f} rpm measured"
     else:
         speed_text = f"{speed:g} rpm"
     load = tp.get("load_nm")

@@ -110,11 +110,14 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"{args.file}  ({size / 1e6:.1f} MB, format v{rec.format_version}, {rec.root.get('writer', '?')})")
     tp = dict(rec.metadata.get("test_point", {}) or {})
     if tp.get("speed_rpm") is None and tp.get("mode") != "coast_down":
-        from ..process.offline import measured_speed_rpm
+        from ..process.offline import mean_omega_over_angle_rpm, measured_speed_rpm
 
         speed = measured_speed_rpm(rec)
-        if speed is not None:  # the recording does not say: measured (mean crank speed), load unknown
-            tp = {**tp, "speed_rpm": f"{speed:.1f} (measured)", "load_nm": tp.get("load_nm", "?")}
+        if speed is not None:  # the recording does not say: measured (revolutions per time), load unknown
+            tp = {**tp, "speed_rpm": f"{speed:.1f} (measured: revolutions per time)", "load_nm": tp.get("load_nm", "?")}
+            over_angle = mean_omega_over_angle_rpm(rec)
+            if over_angle is not None:
+                tp["omega_mean_over_angle_rpm"] = f"{over_angle:.1f}"
     if tp:
         print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
     from ..process.offline import describe_engine

@@ -108,6 +108,20 @@ class PlaybackSummary:
     viewer_errors: list = field(default_factory=list)
 
 
+def shown_metadata(recording) -> dict:
+    """The recording's metadata as the viewer's text panel shows it: a test point that does not
+    state the speed gets the measured one (revolutions per time), saying so."""
+    md = dict(recording.metadata)
+    tp = dict(md.get("test_point") or {})
+    if tp.get("speed_rpm") is None and tp.get("mode") != "coast_down":
+        from ..process.offline import measured_speed_rpm
+
+        speed = measured_speed_rpm(recording)
+        if speed is not None:
+            md["test_point"] = {**tp, "speed_rpm": round(speed, 1), "speed_from": "measured: revolutions per time"}
+    return md
+
+
 def _tee(blocks: Iterable[object], listen: Callable[[Any], object], summary: PlaybackSummary) -> Iterator[object]:
     """Yield ``blocks`` after handing each to ``listen`` (and counting it)."""
     for block in blocks:
@@ -221,7 +235,7 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
                      recording.metadata.get("provenance", {}).get("indicated_cylinders"))
         listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
                                                          trigger_angle_deg=trigger_deg, cylinders=indicated))
-        viewer.call(log_provenance, provenance_markdown(recording.metadata, source=str(path), extra=extra))
+        viewer.call(log_provenance, provenance_markdown(shown_metadata(recording), source=str(path), extra=extra))
         blocks = _tee((b for _, _, b in recording.iter_messages(wanted)), listen, summary)
         if run_pipeline:  # each raw block is logged as the pipeline takes it, each derived one as it is made
             derived = list(pipeline.run(blocks, config=config, listeners=[listen]))

@@ -139,7 +139,7 @@ def test_no_description_warns_and_engine_file_overrides(bed, tmp_path):
     assert "engine" not in md and "test_point" not in md
     rc, info, _ = cli(d, "info", str(out), "--quick")
     speed = float(info.split("speed_rpm=")[1].split(" ")[0])
-    assert abs(speed - 1200.0) < 15.0 and "load_nm=?" in info and "(measured)" in info
+    assert abs(speed - 1200.0) < 15.0 and "load_nm=?" in info and "(measured: revolutions per time)" in info
     rc, _, err = cli(d, "process", str(out), "--encoder", "enc.json", "-o", str(tmp_path / "p0.mcap"), "-q")
     assert rc == 0 and err.count(WARNING) == 1 and "3 cylinders, CR 10" in err and "engine-config" in err
     assert open_recording(tmp_path / "p0.mcap").metadata["provenance"]["engine"].startswith("built-in defaults")

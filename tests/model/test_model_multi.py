@@ -21,6 +21,7 @@ from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
+from crankpress.conventions import speed_over_angle_rpm
 from crankpress.model.estimator import EstimatorKind
 from crankpress.model.multi import SPEED_MARGIN, multi_split
 from crankpress.model.narx import NarxConfig, predict_closed_loop
@@ -114,7 +115,7 @@ def test_split_per_recording_interleaved_blocks_and_holdout(points, model):
 
 def test_validity_range_is_the_trained_speeds_loads_and_engine(points, model):
     v = json.loads(model.read_text())["provenance"]["validity"]
-    rpm = [np.mean(load_cycles(points / f"{n}_p.mcap").omega_rad_s[:N_TRAIN], axis=1) * 30 / np.pi for n in TRAINED]
+    rpm = [speed_over_angle_rpm(load_cycles(points / f"{n}_p.mcap").omega_rad_s[:N_TRAIN]) for n in TRAINED]
     assert v["speed_rpm"] == [pytest.approx(np.min(rpm), rel=1e-12), pytest.approx(np.max(rpm), rel=1e-12)]
     assert v["speed_rpm"][0] == pytest.approx(1000, rel=0.01) and v["speed_rpm"][1] == pytest.approx(1500, rel=0.01)
     assert v["load_nm"] == [10.0, 20.0]  # the held-out 15 Nm point is not part of it
@@ -159,7 +160,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     rec = open_recording(d / "pred" / "fast_p_pred.mcap")
     flags = [m for m in rec.blocks("/events") if m.kind == "outside_validity"]
     assert [int(m.extra["cycle"]) for m in flags] == fast.cycles.tolist()
-    rpm = np.mean(fast.omega_rad_s, axis=1) * 30 / np.pi
+    rpm = speed_over_angle_rpm(fast.omega_rad_s)
     assert [float(m.extra["speed_rpm"]) for m in flags] == pytest.approx(rpm, abs=0.051)
     assert rpm.min() > 1500 * (1 + SPEED_MARGIN)  # the simulator ran it at 2100 rpm
     assert rec.metadata["prediction"]["outside_validity_cycles"] == len(fast)
@@ -171,7 +172,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     assert main(["evaluate", str(model), str(d / "fast_p.mcap")]) == 0
     n = len(fast)
     err = capsys.readouterr().err
-    assert re.search(rf"{n} of {n} cycles .* outside the trained speed range 10\d\d-15\d\d rpm", err)
+    assert re.search(rf"{n} of {n} cycles .* outside the trained speed range (99\d|10\d\d)-15\d\d rpm", err)
     assert main(["view", str(d / "fast_p.mcap"), "--model", str(model), "-o", str(d / "fast.rrd")]) == 0
     assert "warning: fast_p.mcap" in capsys.readouterr().err
     assert main(["predict", str(model), str(d / "heavy_p.mcap"), "-o", str(d / "heavy_pred.mcap")]) == 0
@@ -279,7 +280,7 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     assert main(["process", str(tmp_path / "bare.mcap"), "-o", str(tmp_path / "bare_p.mcap"), "-q"]) == 0
     capsys.readouterr()
     assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "bare_p.mcap")]) == 0
-    rpm = float(np.mean(load_cycles(tmp_path / "bare_p.mcap").omega_rad_s)) * 30 / np.pi
+    rpm = float(speed_over_angle_rpm(load_cycles(tmp_path / "bare_p.mcap").omega_rad_s.ravel()))
     assert abs(rpm - 1200) < 12
     assert f"m.json on bare_p.mcap ({rpm:.0f} rpm measured, ? Nm)" in capsys.readouterr().out
 
