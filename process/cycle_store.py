@@ -265,6 +265,7 @@ class CyclesState:
     grid: GridBuffer
     phase_deg: float | None = None
     origin_deg: float = 0.0  # convention angle of the first fine sample
+    end_deg: float | None = None  # convention angle of the record's end, once it has ended (cycles_flush)
     knots: dict = field(default_factory=dict)  # (cyl 0-based, k) -> offset bar or reason str
     next_k: tuple = ()  # per cylinder
     next_engine: int = 0

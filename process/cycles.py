@@ -292,5 +292,7 @@ def cycles_flush(state: CyclesState) -> tuple[CyclesState, CyclesOut]:
     """End of record: produce what can be, report the cycles left unfinished."""
     if not state.next_k:
         return state, CyclesOut()
+    assert state.phase_deg is not None  # next_k is set once the phase is decided
+    state = evolve(state, end_deg=state.fine.end * state.fine.step_deg + state.phase_deg)
     state, out = _advance(state, final=True)
     return state, out

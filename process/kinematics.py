@@ -171,7 +171,7 @@ def kinematics_step(state: KinematicsState, revs: Revolutions) -> tuple[Kinemati
             state = evolve(state, last_rev=-2, excluded=state.excluded + ((r, revs.reasons_for(r)),))
             continue
         assert t is not None  # None together with theta
-        if r != state.last_rev + 1:  # start a new segment
+        if r != state.last_rev + 1 or state.last_rev == -2:  # start a new segment (-2: none yet, or flagged)
             state = _end_segment(state, outputs)
             first_grid = int(math.ceil(theta[1] / step))
             state = evolve(state, segment=state.segment + 1, node_theta=theta, node_t=t, next_grid=first_grid,

@@ -315,7 +315,24 @@ def knot_range(state: CyclesState, knots: dict, c: int, k_lo: int,
     vals = [knots[(c, k)] for k in range(k_lo, k_hi + 1)]
     fp = np.array([np.nan if v.__class__ is str else v for v in vals])
     xp = CYCLE_DEG * np.arange(k_lo, k_hi + 1) + (state.tdc_deg[c] + knot_local_deg(state))  # = knot_deg
+    if np.isnan(fp).any():
+        _hold_at_record_ends(state, xp, fp)
     return xp, fp, vals
+
+
+def _hold_at_record_ends(state: CyclesState, xp: np.ndarray, fp: np.ndarray) -> None:
+    """A knot whose data reach past the record's start (or, once it has ended, its end) takes
+    the offset of the nearest knot inside: a cycle whose window lies in the data is pegged by
+    its own knot alone on that side (the offset held, not interpolated)."""
+    w = knot_reach_deg(state)
+    before = np.isnan(fp) & (xp - w < state.origin_deg)
+    after = np.isnan(fp) & (xp + w > state.end_deg) if state.end_deg is not None else np.zeros_like(before)
+    for i in np.flatnonzero(before)[::-1]:
+        if i + 1 < fp.shape[0]:
+            fp[i] = fp[i + 1]
+    for i in np.flatnonzero(after):
+        if i > 0:
+            fp[i] = fp[i - 1]
 
 
 def knot_span(state: CyclesState, c: int, a_deg: float, b_deg: float) -> tuple:

@@ -54,7 +54,7 @@ from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, PressureState, pressure_init, pressure_step
-from .revolutions import Revolutions, RevolutionState, revolutions_step
+from .revolutions import Revolutions, RevolutionState, revolutions_flush, revolutions_step
 from .state import evolve
 from .teeth import TeethState, teeth_init, teeth_step
 from .tooth_calibration import ToothCalibration
@@ -401,20 +401,34 @@ def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, l
         if not len(revs):
             return evolve(state, edges=edges_state, revs=revs_state), out
         changes.update(edges=edges_state, revs=revs_state)
-        if revs.reasons:
-            where = {int(r): i for i, r in enumerate(revs.index)}
-            for r, reason in revs.reasons:
-                out.append(B.Marker(float(revs.start_ticks[where[r]] / edges.timebase_hz),
-                                    "excluded_revolution", f"revolution {r}: {reason}", "/raw/encoder/deg",
-                                    {"revolution": str(r)}))
-        assert state.kin is not None  # the encoder path's kinematics start in pipeline_init
-        kin_state, grids = kinematics_step(state.kin, revs)
-        changes["kin"] = kin_state
+        grids = _encoder_revolutions(state, revs, edges.timebase_hz, changes, out)
         item = revs
     elif isinstance(block, (B.AnalogBlock, AnalogRun)):
         grids, item = [], block
     else:
         return state, out
+    return _downstream(state, item, grids, changes, out)
+
+
+def _encoder_revolutions(state: PipelineState, revs: Revolutions, timebase_hz: float, changes: dict,
+                         out: list) -> list[CrankGrid]:
+    """Markers of the excluded revolutions, and the kinematics of ``revs`` (into ``changes``)."""
+    if revs.reasons:
+        where = {int(r): i for i, r in enumerate(revs.index)}
+        for r, reason in revs.reasons:
+            out.append(B.Marker(float(revs.start_ticks[where[r]] / timebase_hz),
+                                "excluded_revolution", f"revolution {r}: {reason}", "/raw/encoder/deg",
+                                {"revolution": str(r)}))
+    assert state.kin is not None  # the encoder path's kinematics start in pipeline_init
+    kin_state, grids = kinematics_step(state.kin, revs)
+    changes["kin"] = kin_state
+    return grids
+
+
+def _downstream(state: PipelineState, item: B.AnalogBlock | AnalogRun | Revolutions, grids: list,
+                changes: dict, out: list) -> tuple[PipelineState, list]:
+    """Pressure and cycles of ``item``, then the kinematics ``grids`` released; ``changes``
+    (the states of the stages before) are applied."""
     if state.pressure is not None:
         p_state, p_out = pressure_step(state.pressure, item)
         changes["pressure"] = p_state
@@ -466,6 +480,12 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     out: list = []
     if state.kin is None:  # tooth path without a single ToothBlock
         return state, out
+    if state.config.kind == "encoder":  # the marks after the last index
+        revs_state, revs = revolutions_flush(state.revs)
+        if len(revs):
+            changes: dict[str, Any] = {"revs": revs_state}
+            grids = _encoder_revolutions(state, revs, state.kin.timebase_hz, changes, out)
+            state, out = _downstream(state, revs, grids, changes, out)
     kin_state, grids = kinematics_flush(state.kin)
     state = evolve(state, kin=kin_state)
     if state.cycles is not None:

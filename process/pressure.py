@@ -218,14 +218,14 @@ class PressureState:
     node_t: np.ndarray = field(default_factory=_empty)
     pending: tuple = ()  # earlier node runs, ended by a break, whose grid points are not all made yet
     last_rev: int = -2
-    next_fine: int = 0  # next fine grid index to compute (= end of the stored stretch)
+    next_fine: int = -(2**62)  # next fine grid index to compute (= end of the stored stretch; none yet)
     fine_store: np.ndarray = field(default_factory=lambda: _empty((0, 0)))  # (n_ch, cap) channel-major
     fine_store_t: np.ndarray = field(default_factory=_empty)
     fine_written: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))  # columns in use (shared)
     fine_store_first: int = 0  # fine grid index of column 0
     fine_first: int = 0  # first fine grid index retained
     fir_first: int = 0  # first fine grid index of the hole-free stretch (FIR input)
-    next_grid: int = 0
+    next_grid: int = -(2**62)  # none yet: the first follows the fine grid (marks before the first index too)
 
 
 def pressure_init(calibration: EncoderCalibration | None = None,

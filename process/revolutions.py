@@ -7,6 +7,11 @@ of the local pitch: an index that coincides with a degree mark (a Z pulse aligne
 then keeps its mark 0 whichever way timing jitter orders the two edges. A revolution that does not is flagged
 with the reason and excluded from everything downstream; it is never repaired.
 
+The marks before the first index are revolution -1, counted back from it (the last of
+them is mark ``ppr - 1``), and the marks after the last index a last partial revolution
+counted on from it (:func:`revolutions_flush`), each checked as a whole revolution is, so a
+short capture keeps every angle it holds.
+
 Stage contract: ``revolutions_step(state, edges) -> (state, Revolutions)``, pure; feed it
 the :class:`~crankpress.process.edges.EdgeTimes` of both trains in any interleaving.
 """
@@ -28,6 +33,8 @@ GLITCH_RATIO = 1.5
 #: A fine edge this fraction of the local pitch (or less) before the 1-ppr edge is mark 0
 #: of the revolution the 1-ppr edge starts (the index coincides with that mark).
 INDEX_MARK_FRACTION = 0.25
+#: Fewest marks of a partial revolution (before the first index, after the last) that are used.
+MIN_PARTIAL_MARKS = 4
 
 
 @dataclass(frozen=True)
@@ -203,6 +210,65 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
                     for i in np.nonzero(code)[0])
     out = Revolutions(index=index, start_ticks=start[:n], end_ticks=end[:n], mark_ticks=mark_ticks[:n],
                       valid=code == 0, n_marks=n_marks[:n], reasons=reasons)
+    if state.next_index == 0 and n:  # the marks before the first index, counted back from it
+        lead = deg[:_mark_zero(deg, 0, rev[0], INDEX_MARK_FRACTION)]
+        if lead.shape[0] >= MIN_PARTIAL_MARKS:
+            out = _join(_partial(lead, ppr, -1, int(lead[0]), int(rev[0]), ppr - lead.shape[0]), out)
     new = evolve(state, rev_ticks=rev[used_rev:].copy(), deg_ticks=deg[used_deg:].copy(),
                  next_index=state.next_index + n)
     return new, out
+
+
+def revolutions_flush(state: RevolutionState) -> tuple[RevolutionState, Revolutions]:
+    """End of record: the marks after the last index, counted on from it, as a last partial
+    revolution (none when fewer than :data:`MIN_PARTIAL_MARKS` or no index was seen)."""
+    rev, deg = state.rev_ticks, state.deg_ticks
+    none = _partial(np.zeros(0, np.int64), state.ppr, state.next_index, 0, 0, 0)
+    if rev.shape[0] == 0 or state.next_index == 0 and rev.shape[0] < 2:
+        return state, none  # no revolution at all: nothing to count from
+    lo = _mark_zero(deg, 0, rev[0], INDEX_MARK_FRACTION)
+    hi = int(np.searchsorted(deg, rev[1])) if rev.shape[0] > 1 else deg.shape[0]
+    tail = deg[lo:hi]
+    if tail.shape[0] < MIN_PARTIAL_MARKS:
+        return state, none
+    # bounded by a next index (no fine edge after it, so not cut yet): a whole revolution may be there
+    out = _partial(tail, state.ppr, state.next_index, int(rev[0]), int(rev[1]) if rev.shape[0] > 1 else int(tail[-1]),
+                   0, whole=rev.shape[0] > 1)
+    return evolve(state, rev_ticks=rev[1:].copy(), deg_ticks=deg[hi:].copy(), next_index=state.next_index + 1), out
+
+
+def _partial(marks: np.ndarray, ppr: int, index: int, start: int, end: int, k0: int, *,
+             whole: bool = False) -> Revolutions:
+    """Revolution ``index`` holding only marks ``k0 .. k0 + len(marks) - 1`` (the others -1),
+    checked as a whole one is (count below ``ppr``, or up to it when ``whole``, increasing, no
+    glitch); empty without marks."""
+    m = marks.shape[0]
+    if m == 0:
+        empty = np.zeros(0, np.int64)
+        return Revolutions(index=empty, start_ticks=empty, end_ticks=empty, mark_ticks=np.zeros((0, ppr), np.int64),
+                           valid=np.zeros(0, bool), n_marks=empty)
+    iv = np.diff(marks)
+    reason = ""
+    if m > ppr or m == ppr and not whole:
+        reason = f"{m} marks beyond the first or last index, a revolution holds {ppr}"
+    elif (iv <= 0).any():
+        reason = _reason(2, m, ppr, 0, 0.0)
+    else:
+        x = iv[1:m - 2] / (0.5 * (iv[0:m - 3] + iv[2:m - 1]))
+        bad = np.flatnonzero((x > GLITCH_RATIO) | (x < 1.0 / GLITCH_RATIO))
+        if bad.size:
+            reason = _reason(3, m, ppr, k0 + int(bad[0]) + 1, float(x[bad[0]]))
+    row = np.full((1, ppr), -1, np.int64)
+    if not reason:
+        row[0, k0:k0 + m] = marks
+    return Revolutions(index=np.array([index], np.int64), start_ticks=np.array([start], np.int64),
+                       end_ticks=np.array([end], np.int64), mark_ticks=row, valid=np.array([not reason]),
+                       n_marks=np.array([m], np.int64), reasons=((index, reason),) if reason else ())
+
+
+def _join(a: Revolutions, b: Revolutions) -> Revolutions:
+    """``a`` then ``b`` as one :class:`Revolutions`."""
+    return Revolutions(index=np.concatenate([a.index, b.index]), start_ticks=np.concatenate([a.start_ticks,
+                       b.start_ticks]), end_ticks=np.concatenate([a.end_ticks, b.end_ticks]),
+                       mark_ticks=np.concatenate([a.mark_ticks, b.mark_ticks]), valid=np.concatenate([a.valid,
+                       b.valid]), n_marks=np.concatenate([a.n_marks, b.n_marks]), reasons=a.reasons + b.reasons)

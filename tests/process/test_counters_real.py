@@ -124,10 +124,21 @@ def _assert_same_results(got, want, shift_s, min_cycles):
     frame = {b.firing_tdc_deg - a.firing_tdc_deg for a, b in pairs}
     assert len(frame) == 1 and next(iter(frame)) % 720.0 == 0.0, frame
     shift_deg = next(iter(frame))
+    # a first or last cycle of either recording is pegged with its knot held at the record's end
+    # (the neighbour's knot lies outside it), the other's with the neighbour: net IMEP within 0.2 %
+    def ends(rec):
+        span = {}
+        for c in rec.values():
+            lo, hi = span.get(c.cylinder, (c.cycle, c.cycle))
+            span[c.cylinder] = (min(lo, c.cycle), max(hi, c.cycle))
+        return {(cyl, k) for cyl, ks in span.items() for k in ks}
+
+    ends_got, ends_want = ends(cyc), ends(cyc0)
     for a, b in pairs:
         assert a.pmax_bar == pytest.approx(b.pmax_bar, rel=1e-7)
         assert a.theta_pmax_deg == pytest.approx(b.theta_pmax_deg, abs=1e-6)
-        assert a.imep_net_bar == pytest.approx(b.imep_net_bar, rel=1e-6)
+        at_end = (a.cylinder, a.cycle) in ends_got or (b.cylinder, b.cycle) in ends_want
+        assert a.imep_net_bar == pytest.approx(b.imep_net_bar, rel=2e-3 if at_end else 1e-6)
         assert a.mfb50_deg == pytest.approx(b.mfb50_deg, abs=1e-5)
         assert a.time_s == pytest.approx(b.time_s - shift_s, abs=1e-9)
     # kinematics away from the ends of the runs (the order filter's edge transients differ there)
