@@ -108,7 +108,7 @@ class PlaybackSummary:
     viewer_errors: list = field(default_factory=list)
 
 
-def shown_metadata(recording) -> dict:
+def shown_metadata(recording: Recording) -> dict:
     """The recording's metadata as the viewer's text panel shows it: a test point that does not
     state the speed gets the measured one (revolutions per time), saying so."""
     md = dict(recording.metadata)

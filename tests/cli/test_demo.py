@@ -63,19 +63,20 @@ def test_multi_stage_scores_the_unseen_point_and_the_trained_points(quick):
     assert m["n_train"] == len(s.grid_points) * s.grid_train_per_point
     assert m["n_val"] == len(s.grid_points) * s.grid_val_per_point
     assert 1 <= m["best_epoch"] <= m["epochs"] == MULTI_EFFORT["quick"][0]
-    # the recordings of the study's grid at simulator seed 0; a recording of N cycles holds N - 3 whole ones
+    # the recordings of the study's grid at simulator seed 0; a recording of N cycles holds N - 1 whole ones (the
+    # first engine cycle starts 120 deg before the trigger)
     for rpm, nm in [*s.grid_points, MULTI_TEST_POINT]:
         n = test_cycles if (rpm, nm) == MULTI_TEST_POINT else grid_cycles
         assert f"sim_{rpm:g}rpm_{nm:g}Nm_{n}c_seed{GRID_DATA_SEED}.mcap" in files
     assert "model_multi_quick.json" in files
-    assert m["recording_cycles"] == [grid_cycles - 3] * len(s.grid_points)
+    assert m["recording_cycles"] == [grid_cycles - 1] * len(s.grid_points)
 
     unseen, *trained = m["points"]
     assert (unseen["rpm"], unseen["nm"]) == MULTI_TEST_POINT
-    assert unseen["n_cycles"] == test_cycles - 3 and unseen["scope"].startswith("all cycles")
+    assert unseen["n_cycles"] == test_cycles - 1 and unseen["scope"].startswith("all cycles")
     assert [(p["rpm"], p["nm"]) for p in trained] == [tuple(p) for p in s.grid_points]
     per = s.grid_train_per_point + s.grid_val_per_point
-    assert all(p["n_cycles"] == grid_cycles - 3 - per and p["scope"] == "unseen cycles of a trained point"
+    assert all(p["n_cycles"] == grid_cycles - 1 - per and p["scope"] == "unseen cycles of a trained point"
                for p in trained)
     for p in m["points"]:
         assert list(p["summaries"]) == list(LABELS)

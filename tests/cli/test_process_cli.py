@@ -82,8 +82,12 @@ def test_cycles_match_truth(files):
     truth = {(c.cycle, c.cylinder): c for c in open_recording(files / "run.mcap").blocks("/truth/cycles")}
     assert cs.merged_bar.shape == (len(cs), 720) and cs.pressure_bar.shape == (len(cs), 720, 3)
     assert np.all(np.diff(cs.theta_deg[0]) == 1.0) and cs.theta_deg[0, 0] % 720 == 600  # -120 + 720 k
+    # an engine cycle at the record's start holds a cylinder whose own window begins before the
+    # data: its figures are NaN there, and only there
+    done = np.isfinite(cs.metrics["pmax_bar"])
+    assert done[1:].all() and done[0].any()
     errs = [abs(cs.metrics["pmax_bar"][i, c - 1] / truth[(k, c)].pmax_bar - 1)
-            for i, k in enumerate(cs.cycles) for c in (1, 2, 3)]
+            for i, k in enumerate(cs.cycles) for c in (1, 2, 3) if done[i, c - 1]]
     assert max(errs) < 0.005
     # the merged trace is the firing cylinder's pressure around each firing TDC
     i = 0
