@@ -86,7 +86,7 @@ def revolutions_per_time_rpm(angle_deg: float, time_s: float) -> float:
     return angle_deg / 6.0 / time_s
 
 
-def speed_over_angle_rpm(omega_rad_s: np.ndarray, axis: int = -1) -> np.ndarray:
+def speed_over_angle_rpm(omega_rad_s: np.ndarray, axis: int = -1) -> float | np.ndarray:
     """Revolutions per time, rpm, of a stretch sampled at equal crank-angle steps: the time it
     takes is the sum of ``step / omega``, so the speed is the harmonic mean of omega."""
     return rad_s_to_rpm(1.0 / np.mean(1.0 / np.asarray(omega_rad_s), axis=axis))

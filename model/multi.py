@@ -160,7 +160,7 @@ def multi_split(sets: Sequence[CycleSet], *, n_train: int, n_val: int, gap: int,
 def cycle_speed_rpm(cs: CycleSet) -> np.ndarray:
     """Crank speed of every cycle as revolutions per time, rpm (the harmonic mean of its omega
     over the cycle's equal angle steps)."""
-    return speed_over_angle_rpm(cs.omega_rad_s, axis=1)
+    return np.asarray(speed_over_angle_rpm(cs.omega_rad_s, axis=1))
 
 
 def recording_load_nm(cs: CycleSet) -> float | None:

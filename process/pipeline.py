@@ -573,6 +573,7 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
             changes: dict[str, Any] = {"revs": revs_state}
             grids = _encoder_revolutions(state, revs, state.kin.timebase_hz, changes, out)
             state, out = _downstream(state, revs, grids, changes, out)
+    assert state.kin is not None  # checked above; the stages after it do not end it
     kin_state, grids = kinematics_flush(state.kin)
     state = evolve(state, kin=kin_state)
     if state.cycles is not None:
