@@ -15,6 +15,6 @@ except PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
 
 #: Version of the recording format written by this release (see docs/recording-format.md).
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 __all__ = ["__version__", "FORMAT_VERSION"]

@@ -43,7 +43,7 @@ def test_float_samples_round_trip_bit_exact(tmp_path, dtype):
     with Recorder(tmp_path / "f.mcap") as rec:
         rec.write(blk)
     r = open_recording(tmp_path / "f.mcap")
-    assert r.format_version == FORMAT_VERSION == 2
+    assert r.format_version == FORMAT_VERSION >= 2  # float samples came with version 2
     got = r.blocks("/raw/adc")[0]
     assert got.codes.dtype == dtype and np.array_equal(got.codes, x, equal_nan=True)
     assert np.array_equal(got.values("p_cyl2"), x[:, 1].astype(np.float64) * 15.0)
