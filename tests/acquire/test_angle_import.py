@@ -76,7 +76,8 @@ def _time_domain(tmp_root, name):
         speed_rpm=rpm, load_nm=load, cycles=8, seed=5)
     record(tb, raw)
     process_recording(raw, der, step_deg=0.1, progress=False, pegging_method="polytropic")
-    cp = sorted(_blocks(der, B.CylinderPressure), key=lambda b: b.cycle)
+    # the first and last engine cycles are pegged with a knot held at the record's ends: not exported
+    cp = sorted(_blocks(der, B.CylinderPressure), key=lambda b: b.cycle)[1:-1]
     cm = {(b.cycle, b.cylinder): b for b in _blocks(der, B.CycleMetrics)}
     return cp, cm, tdc, rpm
 
@@ -245,7 +246,8 @@ def test_six_cylinder_1deg_absolute_long_csv_matches_time_domain(root):
         local = theta - first_deg + 720 * cycles[0] + first_deg  # convention angle of each row of cycle 0
         rows = [(j, i) for j, cyc in enumerate(cycles) for i in range(len(theta))
                 if -90.0 <= local[i] + 720 * (cyc - cycles[0]) - 720 * k - tdc[c - 1] < 120.0]
-        assert a.pmax_sample_bar == max(p[j, i, c - 1] for j, i in rows)
+        highest = max(p[j, i, c - 1] for j, i in rows)
+        assert abs(a.pmax_sample_bar - highest) <= 1e-12 * highest  # (the grid's own samples, to rounding)
     raw = root / "six.mcap"
     assert main(["process", str(raw), "-o", str(root / "six_poly.mcap"), "--pegging", "polytropic", "--quiet"]) == 0
     poly = {(b.cycle, b.cylinder): b for b in _blocks(root / "six_poly.mcap", B.CycleMetrics)}
