@@ -51,7 +51,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
            "analyse_fired_cycle", "fired_tdc_from_pressure", "find_fired_tdc_offset", "FiredTdcResult",
-           "find_tdc_offset", "rejection_groups", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
+           "find_tdc_offset", "rejection_groups", "pressure_asymmetry", "MOTORED_MAX_ASYMMETRY",
+           "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
 
 #: Half width of the analysed window around each TDC, deg.
 WINDOW_DEG = 60.0
@@ -270,6 +271,62 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.nd
             "loss_angle": loss, "fit_tdc": d}
 
 
+# ---- motored or fired: the trace's symmetry about its peak (no TDC, no metadata) --------------
+#: Half width of the symmetry test, deg either side of the axis.
+SYMMETRY_TEST_HALF_DEG = 90.0
+#: Axes tried, deg either side of the highest sample.
+SYMMETRY_TEST_SEARCH_DEG = 15.0
+#: A cylinder-cycle whose trace departs from its best mirror image by less than this fraction of
+#: its rise is motored. Chosen on simulated recordings (motored 0.5..0.8 %, fired 3.8..8 %, at
+#: 1200..3000 rpm, 3..30 N m, two engines); checked on other speeds, loads and engines in
+#: tests/process/test_tdc_fired.py.
+MOTORED_MAX_ASYMMETRY = 0.02
+
+
+def pressure_asymmetry(x_deg: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
+    """How far a trace is from symmetric about its best axis, and that axis.
+
+    For each axis ``c`` on the sample grid (and half-way between samples) within
+    ``SYMMETRY_TEST_SEARCH_DEG`` of the highest sample, the RMS of ``p(c + u) - p(c - u)`` over
+    ``0 < u <= SYMMETRY_TEST_HALF_DEG``; the smallest, over the rise (the highest sample minus the
+    lowest within the test span). A motored compression is nearly its own mirror image (heat loss
+    and blow-by put well under 1 % of asymmetry into it); combustion raises the expansion far
+    above the compression at equal distance from the peak (several %). Needs no TDC, so a wrong
+    TDC cannot make a motored cycle look fired.
+
+    Parameters
+    ----------
+    x_deg : ndarray
+        Uniform angles, deg, covering the peak +- (``SYMMETRY_TEST_HALF_DEG`` +
+        ``SYMMETRY_TEST_SEARCH_DEG``).
+    p_bar : ndarray
+        Pressure at ``x_deg``, bar (finite).
+
+    Returns
+    -------
+    (float, float)
+        Asymmetry (fraction of the rise; NaN when the trace does not cover the test), and the
+        axis, deg in the frame of ``x_deg``.
+    """
+    step = float(x_deg[1] - x_deg[0])
+    i_pk = int(np.argmax(p_bar))
+    m = int(round(SYMMETRY_TEST_HALF_DEG / step))
+    s = int(round(SYMMETRY_TEST_SEARCH_DEG / step))
+    if i_pk - s - m - 1 < 0 or i_pk + s + m + 1 >= p_bar.size:
+        return math.nan, math.nan
+    u = np.arange(1, m + 1)
+    best, axis = math.inf, math.nan
+    for j in range(i_pk - s, i_pk + s + 1):
+        for half in (0, 1):  # axis on sample j, or between j and j + 1
+            r = p_bar[j + u] - p_bar[j + half - u]  # the pairs j + half/2 +- (u - half/2)
+            v = float(np.mean(r * r))
+            if v < best:
+                best, axis = v, float(x_deg[j]) + 0.5 * step * half
+    span = p_bar[i_pk - s - m:i_pk + s + m + 1]
+    rise = float(p_bar[i_pk] - span.min())
+    return (math.sqrt(best) / rise if rise > 0 else math.nan), axis
+
+
 # ---- fired cycles: the polytropic compression before combustion ------------------------------
 #: Compression fit window: from this many deg before TDC ...
 FIRED_WINDOW_START_DEG = 100.0
@@ -455,7 +512,7 @@ def _continuous_pressure(blocks: Sequence[CylinderPressure]) -> tuple[int, float
     return first, step, out
 
 
-def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | None = None,
+def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                     expected_offset_deg: float = 0.0, step_deg: float = 0.1,
                     engine: EngineDescription | None = None, min_cycles: int = 10) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
@@ -464,12 +521,13 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | None 
     ----------
     path : path
         Raw recording (.mcap) of motored (fuel-cut) cycles with cylinder pressure.
-    calibration : EncoderCalibration, optional
+    calibration : EncoderCalibration or ToothCalibration, optional
     expected_offset_deg : float
-        Roughly where the offset is (an engine file's ``tdc_offset_deg``): the analysis
-        windows are centred on it. The recording itself is always processed in the index
-        frame (``PipelineConfig.tdc_offset_deg = 0``, whatever its metadata say), so the
-        answer does not depend on how (or whether) the pipeline applies an offset.
+        Roughly where the offset is (an engine file's ``tdc_offset_deg``, or
+        :attr:`FiredTdcResult.motored_offset_deg`): the analysis windows are centred on it. The
+        recording itself is always processed in the index frame (on a tooth wheel the wheel
+        frame, 0 = tooth 0; ``PipelineConfig.tdc_offset_deg = 0``, whatever its metadata say), so
+        the answer does not depend on how (or whether) the pipeline applies an offset.
     step_deg : float
         Fine grid step, deg (it must divide 180).
     engine : EngineDescription, optional
@@ -482,34 +540,9 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | None 
     TdcError
         No usable cylinder-cycle (the reasons are in the message).
     """
-    from ..recording import blocks as B
-    from ..recording.info import RecordingInfo
-    from ..recording.reader import open_recording
-    from .coalesce import coalesce
-    from .offline import COALESCE_S, RAW_TOPICS, read_blocks
-    from .pipeline import PipelineConfig, run
-
-    rec = open_recording(path)
-    info = RecordingInfo.from_recording(rec)
-    try:
-        kind = info.chain
-    except ValueError as e:
-        raise TdcError(str(e)) from None
-    if kind != "encoder":
-        raise TdcError(f"{path}: a tooth-wheel recording has no cylinder pressure path; "
-                       "record an encoder and pressure channels")
-    config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
-                                          tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)  # the index frame
-    pressure: list[B.CylinderPressure] = []
-    skipped: list[str] = []
-    blocks = coalesce(read_blocks(rec, RAW_TOPICS), COALESCE_S)
-    for d in run(blocks, config):
-        if isinstance(d, B.CylinderPressure):
-            pressure.append(d)
-        elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
-            skipped.append(d.detail)
+    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
+                                                        step_deg=step_deg)
     tp = info.test_point
-    cont = _continuous_pressure(pressure)
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
                        f"excluded{': ' + skipped[0] if skipped else ''})")
@@ -550,6 +583,10 @@ class FiredTdcResult:
 
     offsets: MethodStats  # per cylinder-cycle offset, deg
     rejected: list = field(default_factory=list)  # (cycle, cylinder, reason)
+    #: offsets of the cylinder-cycles found motored (:func:`pressure_asymmetry`), from their symmetry
+    #: axis: rough (the axis lies before TDC by the loss angle), for centring the motored method
+    motored_axes: MethodStats = field(default_factory=lambda: MethodStats("motored", {}))
+    n_classified: int = 0  # cylinder-cycles whose asymmetry was measured
     warnings: list = field(default_factory=list)
     mode: str | None = None
     speed_rpm: float | None = None
@@ -571,10 +608,28 @@ class FiredTdcResult:
     def n(self) -> int:
         return self.offsets.n
 
+    @property
+    def n_motored(self) -> int:
+        return self.motored_axes.n
+
+    @property
+    def is_motored(self) -> bool:
+        """Whether most cylinder-cycles are motored by their pressure (:func:`pressure_asymmetry`),
+        whatever the recording's metadata say."""
+        return self.n_motored > 0 and 2 * self.n_motored >= self.n_classified
+
+    @property
+    def motored_offset_deg(self) -> float:
+        """Rough offset of the motored cylinder-cycles (median over their symmetry axes), deg."""
+        v = self.motored_axes.values_deg
+        return _wrap_180(float(np.median(v))) if v.size else math.nan
+
     def usable(self) -> str | None:
         """None when the estimate may be used, else why not."""
-        if self.mode == "motored":
-            return "the recording's test_point.mode is 'motored': no combustion to fit; `crankpress tdc` on it"
+        if self.is_motored:
+            return (f"the pressure shows motored cycles ({self.n_motored} of {self.n_classified} cylinder-cycles "
+                    f"symmetric about their peak within {100 * MOTORED_MAX_ASYMMETRY:g} %): no combustion to fit; "
+                    "the motored method (`crankpress tdc` without --fired) applies")
         if self.n < FIRED_MIN_CYCLES:
             return (f"{self.n} usable fired cylinder-cycles (fewer than {FIRED_MIN_CYCLES}; "
                     f"{len(self.rejected)} rejected)")
@@ -607,6 +662,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     n, n_col = p_bar.shape
     cyls = list(cylinders or range(1, n_col + 1))
     per: dict[int, list[float]] = {c: [] for c in cyls}
+    motored: dict[int, list[float]] = {c: [] for c in cyls}
+    n_classified = 0
     socs: list[float] = []
     rejected: list[tuple[int, int, str]] = []
     per_cycle = int(round(CYCLE_DEG / step_deg))
@@ -638,6 +695,16 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
             i0 = int(round(centre / step_deg)) - first_index
             trace = p_bar[i0 - half:i0 + half + 1, col]
             x_local = step_deg * np.arange(-half, half + 1) + (step_deg * (i0 + first_index) - centre)
+            if np.all(np.isfinite(trace)):
+                asym, axis = pressure_asymmetry(x_local, trace)
+                if math.isfinite(asym):
+                    n_classified += 1
+                    if asym < MOTORED_MAX_ASYMMETRY:
+                        motored[cyl].append(_wrap_180(-(guess + axis)))
+                        rejected.append((kc, cyl, f"motored (the trace departs {100 * asym:.1f} % of its rise from "
+                                                  f"its mirror image about {axis:+.1f} deg; fired: more than "
+                                                  f"{100 * MOTORED_MAX_ASYMMETRY:g} %)"))
+                        continue
             res = analyse_fired_cycle(geom, x_local, trace, 0.0)
             if isinstance(res, str):
                 rejected.append((kc, cyl, res))
@@ -646,7 +713,9 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
             per[cyl].append(_wrap_180(-(guess + res["tdc"])))
             socs.append(res["soc"])
     stats = MethodStats("fired", {c: np.asarray(v) for c, v in per.items()})
-    return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan)
+    return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan,
+                          motored_axes=MethodStats("motored", {c: np.asarray(v) for c, v in motored.items()}),
+                          n_classified=n_classified)
 
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
@@ -696,6 +765,9 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     res = fired_tdc_from_pressure(config.geometry, *cont, cylinders=config.cylinders)
     tp = info.test_point
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
+    if res.mode is not None and (res.mode == "motored") != res.is_motored and res.n_classified:
+        res.warnings.append(f"the recording's test_point.mode is {res.mode!r}, but {res.n_motored} of "
+                            f"{res.n_classified} cylinder-cycles are motored by their pressure; the pressure decides")
     if skipped:
         res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
     return res

@@ -185,10 +185,14 @@ def run_process(args: argparse.Namespace) -> int:
 
 def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
                 cal: EncoderCalibration | ToothCalibration | None) -> tuple[dict, str]:
-    """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``
-    from the fired cycles (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), or ``({}, note)``
-    when there is no pressure or no usable estimate (every figure is then flagged TDC_UNKNOWN)."""
-    from ..process.tdc import TdcError, find_fired_tdc_offset
+    """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``,
+    or ``({}, note)`` when there is no pressure or no usable estimate (every figure is then flagged
+    TDC_UNKNOWN). The pressure decides the method (:func:`~crankpress.process.tdc.pressure_asymmetry`,
+    not the recording's ``mode``): fired cycles by the compression before combustion
+    (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), motored ones by the loss-angle method
+    (:func:`~crankpress.process.tdc.find_tdc_offset`, centred on their symmetry axis)."""
+    from ..process.tdc import FIRED_MIN_CYCLES, TdcError, find_fired_tdc_offset, find_tdc_offset
+    from .tdc import DEFAULT_TOLERANCE_DEG
 
     stated = (override or info.engine).tdc_offset_deg
     if stated is not None or info.chain == "angle":  # angle: the axis states TDC
@@ -198,18 +202,35 @@ def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineD
         note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
                 f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
         return {}, note
+    where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
     try:
         res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
         why = res.usable()
+        if res.is_motored:
+            mres = find_tdc_offset(args.file, calibration=cal, engine=override,
+                                   expected_offset_deg=res.motored_offset_deg)
+            if mres.thermodynamic.n < FIRED_MIN_CYCLES:
+                why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
+            elif not mres.disagreement_deg <= DEFAULT_TOLERANCE_DEG:
+                why = f"motored cycles; the loss-angle and symmetry methods differ by {mres.disagreement_deg:.2f} deg"
+            else:
+                why = None
+            if why is None:
+                note = (f"TDC offset estimated from {mres.thermodynamic.n} motored cylinder-cycles (the pressure "
+                        f"shows no combustion): tdc_offset_deg = {mres.offset_deg:+.2f} deg (spread "
+                        f"{mres.thermodynamic.std_deg:.2f} deg std over cycles; method: thermodynamic loss angle, "
+                        f"the curve symmetry within {mres.disagreement_deg:.2f} deg); to make it permanent, write it "
+                        f"into {where}: `crankpress tdc {args.file} -o engine.toml`")
+                print(note)
+                return {"tdc_offset_deg": mres.offset_deg}, note
     except TdcError as e:
         res, why = None, str(e)
     if why is not None or res is None:
-        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the fired cycles ({why}): "
+        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the pressure ({why}): "
                 f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
                 "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
         print(note)
         return {}, note
-    where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
     note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
             f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
             f"write it into {where}: `crankpress tdc {args.file} --fired -o engine.toml`")

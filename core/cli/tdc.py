@@ -105,7 +105,7 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
     per = ", ".join(f"cyl {c} {float(np.median(v)):+.3f} ({len(v)})" for c, v in res.offsets.per_cylinder.items()
                     if len(v))
     lines = [f"TDC offset from the fired cycles of {source} ({speed}mode {res.mode or 'unknown'}; processed in the "
-             "index frame):",
+             "index frame, on a tooth wheel the wheel frame):",
              f"  method: {res.method}",
              f"  median {res.offset_deg:+.3f} deg, spread {res.std_deg:.3f} deg std over {res.n} cylinder-cycles "
              f"(per cylinder: {per or '-'}); start of combustion found {res.soc_deg:+.1f} deg (median)",
@@ -147,20 +147,30 @@ def run_tdc(args: argparse.Namespace) -> int:
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
     expected = engine.tdc_offset_deg if engine is not None and engine.tdc_offset_deg is not None else 0.0
-    fired = args.fired
+    from ..process.tdc import find_fired_tdc_offset
+
+    fired, fres = args.fired, None
     if not fired:
         try:
             res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
                                   step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
         except TdcError as e:
-            if "fired cycle" not in str(e):
+            # the pressure decides (its symmetry about the peak), not the recording's mode
+            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
+            if not fres.is_motored:
+                print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): the pressure shows "
+                      "combustion; estimating from the fired cycles")
+                fired = True
+            elif args.engine is None and math.isfinite(fres.motored_offset_deg):
+                print(f"no usable motored cycle around tdc_offset_deg = {expected:g}; the symmetry axes of the "
+                      f"motored cycles put it near {fres.motored_offset_deg:+.1f} deg: searching there")
+                res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=fres.motored_offset_deg,
+                                      step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
+            else:
                 raise
-            print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): estimating from the fired cycles")
-            fired = True
     if fired:
-        from ..process.tdc import find_fired_tdc_offset
-
-        fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
+        if fres is None:
+            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
         print(format_fired_summary(fres, args.file))
         why = fres.usable()
         if why is not None:
