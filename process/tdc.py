@@ -424,7 +424,8 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
             j = min(max(j, 1), grid.size - 2)
         r0, r1, r2 = rss[j - 1], rss[j], rss[j + 1]  # vertex of the parabola through the best three
         den = r0 - 2 * r1 + r2
-        d = float(grid[j] + (0.5 * step * (r0 - r2) / den if den > 0 else 0.0))
+        # (the vertex stays within the bracket: a near-flat residual must not throw it far)
+        d = float(grid[j] + (float(np.clip(0.5 * step * (r0 - r2) / den, -step, step)) if den > 0 else 0.0))
         lo, hi = -10 * step, 10 * step
     qf = _heat_fraction(geom, x_deg - d, p_bar)
     if not qf > FIRED_HEAT_FRACTION:  # with the TDC found, not the rough one
@@ -575,6 +576,12 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
 FIRED_MAX_STD_DEG = 2.0
 #: Fewest cylinder-cycles a fired estimate needs.
 FIRED_MIN_CYCLES = 3
+#: A cylinder-cycle whose fired estimate lies more than this many robust standard deviations
+#: (1.4826 x the median absolute deviation, at least ``FIRED_OUTLIER_FLOOR_DEG``) from the median
+#: of all is a failed fit and is left out: a window that ends well before TDC lets the exponent
+#: trade against the TDC (a shallow valley of the residual), and the odd cycle slides along it.
+FIRED_OUTLIER_SIGMAS = 4.0
+FIRED_OUTLIER_FLOOR_DEG = 0.25
 
 
 @dataclass
@@ -645,6 +652,28 @@ def _wrap_180(x_deg: float) -> float:
     return float(-((-x_deg + 180.0) % 360.0 - 180.0))
 
 
+def _drop_outliers(per: dict[int, list[float]], cycle_of: dict[int, list[int]],
+                   rejected: list[tuple[int, int, str]]) -> None:
+    """Move the cylinder-cycles beyond ``FIRED_OUTLIER_SIGMAS`` robust deviations of the median of
+    all (``per`` cylinder -> offsets, ``cycle_of`` cylinder -> their cycle numbers) into ``rejected``."""
+    allv = np.concatenate([np.asarray(v) for v in per.values()]) if per else np.empty(0)
+    if allv.size < FIRED_MIN_CYCLES:
+        return
+    med = float(np.median(allv))
+    dev = np.array([_wrap_180(v - med) for v in allv])
+    limit = FIRED_OUTLIER_SIGMAS * max(1.4826 * float(np.median(np.abs(dev))), FIRED_OUTLIER_FLOOR_DEG)
+    for cyl, vals in per.items():
+        keep = []
+        for v, kc in zip(vals, cycle_of.get(cyl, [])):
+            off = _wrap_180(v - med)
+            if abs(off) <= limit:
+                keep.append(v)
+            else:
+                rejected.append((kc, cyl, f"compression fit off the others (offset {v:+.2f} deg, {off:+.2f} from "
+                                          f"the median, more than {limit:.2f}: the exponent traded against the TDC)"))
+        per[cyl] = keep
+
+
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                             cylinders: Sequence[int] | None = None) -> FiredTdcResult:
     """Offset of every usable fired cylinder-cycle of a continuous record in the index frame.
@@ -663,6 +692,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     cyls = list(cylinders or range(1, n_col + 1))
     per: dict[int, list[float]] = {c: [] for c in cyls}
     motored: dict[int, list[float]] = {c: [] for c in cyls}
+    cycle_of: dict[int, list[int]] = {}
     n_classified = 0
     socs: list[float] = []
     rejected: list[tuple[int, int, str]] = []
@@ -712,6 +742,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
             # TDC at theta = centre + res["tdc"] = nominal tdc0 - offset (index frame)  ->  offset
             per[cyl].append(_wrap_180(-(guess + res["tdc"])))
             socs.append(res["soc"])
+            cycle_of.setdefault(cyl, []).append(kc)
+    _drop_outliers(per, cycle_of, rejected)
     stats = MethodStats("fired", {c: np.asarray(v) for c, v in per.items()})
     return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan,
                           motored_axes=MethodStats("motored", {c: np.asarray(v) for c, v in motored.items()}),
