@@ -139,6 +139,9 @@ def run_info(args: argparse.Namespace) -> int:
     if any(t.topic == "/raw/adc" for t in topics):
         print("analogue channels:")
         print("\n".join(_analog_lines(rec)))
+    if any(t.topic == "/derived/cycles" for t in topics):
+        print("per-cycle figures:")
+        print("\n".join(_cycle_figure_lines(rec)))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():
@@ -151,6 +154,25 @@ def run_info(args: argparse.Namespace) -> int:
         print(f"  {section}:")
         print("\n".join(_fmt_section(value)))
     return 0
+
+
+def _cycle_figure_lines(rec: Recording) -> list[str]:
+    """A processed file's per-cycle figures as ``process`` summarises them: a warning per
+    :class:`~crankpress.recording.blocks.CycleFlag` that occurs, and the means over the unflagged
+    cylinder-cycles only (:func:`~crankpress.process.offline.format_figures`)."""
+    from ..process.offline import format_figures
+    from ..recording.blocks import CycleMetrics
+    from ..recording.reader import RecordingError
+
+    try:
+        cycles = [b for _, _, b in rec.iter_messages(["/derived/cycles"]) if isinstance(b, CycleMetrics)]
+    except RecordingError as exc:
+        return [f"  (the cycle figures cannot be read: {exc})"]
+    if not cycles:
+        return ["  (no cycle figures)"]
+    lines = [f"  {len(cycles)} cylinder-cycles"]
+    lines += format_figures([c.pmax_bar for c in cycles], [c.imep_net_bar for c in cycles], [c.flags for c in cycles])
+    return lines
 
 
 def _analog_lines(rec: Recording) -> list[str]:
