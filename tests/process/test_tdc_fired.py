@@ -1,4 +1,5 @@
-"""The TDC offset from fired cycles (`crankpress process` without a stated offset, `crankpress tdc --fired`)
+"""The TDC offset from the pressure (`crankpress process` without a stated offset, `crankpress tdc --fired`):
+fired or motored as the pressure shows (the recordings here state neither their index angle nor their mode),
 and the per-cycle flags of figures that cannot be right."""
 
 import re
@@ -13,31 +14,39 @@ from crankpress.cli import main
 from crankpress.process.cycle_store import CylinderCycle
 from crankpress.process.flags import cov_problem, cycle_flags
 from crankpress.process.metrics import MetricsConfig
+from crankpress.process.tdc import MOTORED_MAX_ASYMMETRY, find_fired_tdc_offset, pressure_asymmetry
 from crankpress.recording.blocks import CycleFlag, CycleMetrics
 from crankpress.recording.reader import open_recording
 
 #: Three cylinders, 999 cc, compression ratio 10.5 (not the simulator's default engine).
 OTHER = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5,
                     "n_cylinders": 3}, "crank_train": {"j0_kg_m2": 0.09}}
+#: Four cylinders, firing order 1-3-4-2, CR 11.5.
+FOUR = {"engine": {"bore_m": 0.082, "stroke_m": 0.0755, "conrod_m": 0.144, "compression_ratio": 11.5,
+                   "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)}, "crank_train": {"j0_kg_m2": 0.12}}
 #: (index offset, speed, load, simulator overrides)
 CASES = {"a": (-1.5, 1200.0, 15.0, {}), "b": (0.7, 2000.0, 30.0, OTHER), "c": (20.0, 1500.0, 8.0, OTHER)}
+#: Motored (fuel cut), the same offsets: (index offset, speed, simulator overrides)
+MOTORED = {"ma": (-1.5, 1200.0, {}), "mb": (0.7, 2500.0, OTHER), "mc": (20.0, 1800.0, FOUR)}
 
 
 class UnstatedBed(SimTestBed):
-    """The simulator without its declaration of where the index lies: a recording of an engine whose
-    TDC offset nobody measured."""
+    """The simulator without its declaration of where the index lies nor of its mode: a recording of an
+    engine whose TDC offset nobody measured, that does not say whether it ran fired or motored."""
 
     def metadata(self):
         md = super().metadata()
         del md["sensors"]["encoder"]["index_angle_deg"]
+        del md["test_point"]["mode"]
         return md
 
 
-def _record(path, phi, rpm, load, over, motored=False, seed=3):
-    cfg = SimConfig().replace(encoder={"index_angle_deg": phi}, adc={"sample_rate_hz": 25e3}, **over)
+def _record(path, phi, rpm, load, over, motored=False, seed=3, cycles=12):
+    over = {"adc": {}, **over}
+    cfg = SimConfig().replace(encoder={"index_angle_deg": phi}, adc={"sample_rate_hz": 25e3, **over.pop("adc")}, **over)
     if motored:
         cfg = cfg.replace(combustion={"motored": True})
-    record(UnstatedBed(cfg, speed_rpm=rpm, load_nm=load, cycles=12, seed=seed), path, progress=False)
+    record(UnstatedBed(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed), path, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +54,14 @@ def fired(tmp_path_factory):
     d = tmp_path_factory.mktemp("fired_tdc")
     for name, (phi, rpm, load, over) in CASES.items():
         _record(d / f"{name}.mcap", phi, rpm, load, over)
+    return d
+
+
+@pytest.fixture(scope="module")
+def motored(tmp_path_factory):
+    d = tmp_path_factory.mktemp("motored_tdc")
+    for name, (phi, rpm, over) in MOTORED.items():
+        _record(d / f"{name}.mcap", phi, rpm, 0.0, over, motored=True)
     return d
 
 
@@ -76,10 +93,75 @@ def test_tdc_fired_writes_the_engine_description(fired, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(MOTORED))
+def test_motored_cycles_without_mode_go_to_the_motored_method(motored, name, capsys):
+    """No `mode` in the metadata: the pressure's symmetry says motored, and the loss-angle method, centred on
+    the cycles' symmetry axes (so 20 deg is found without an engine file), gives the offset and a net IMEP
+    near the simulator's (negative: the dyno drives)."""
+    phi = MOTORED[name][0]
+    path = motored / f"{name}.mcap"
+    assert main(["process", str(path), "-o", str(motored / f"{name}_p.mcap"), "-q"]) == 0
+    out = capsys.readouterr().out
+    m = re.search(r"estimated from (\d+) motored cylinder-cycles .*tdc_offset_deg = ([-+0-9.]+) deg", out)
+    assert m, out
+    est = float(m.group(2))
+    print(f"motored {name}: truth {phi:+.2f}, estimate {est:+.2f} from {m.group(1)} cylinder-cycles")
+    assert abs(est - phi) < 0.5
+    rec = open_recording(motored / f"{name}_p.mcap")
+    cyc = [b for b in rec.blocks("/derived/cycles") if isinstance(b, CycleMetrics)]
+    truth = rec.metadata["test_point"]["imep_net_bar"]
+    assert cyc and not any(b.flags for b in cyc)
+    assert abs(np.mean([b.imep_net_bar for b in cyc]) - truth) < 0.05 * abs(truth) + 0.02
+
+
+@pytest.mark.slow
+def test_the_pressure_decides_fired_or_motored(fired, motored):
+    """The asymmetry about the best mirror axis, per cylinder-cycle, against the recordings' truth: every
+    motored cycle below half the limit, every fired one above twice it (the limit was chosen on other
+    speeds, loads and offsets; docs/processing-pressure.md)."""
+    for d, names, is_motored in ((fired, CASES, False), (motored, MOTORED, True)):
+        for name in names:
+            res = find_fired_tdc_offset(d / f"{name}.mcap")
+            assert res.is_motored is is_motored and res.n_classified >= 20
+            assert res.n_motored == (res.n_classified if is_motored else 0)
+            assert (res.usable() is not None) is is_motored
+            if is_motored:
+                assert abs(res.motored_offset_deg - names[name][0]) < 2.0  # the rough centre of the motored method
+                assert all(float(r.split("departs ")[1].split(" %")[0]) < 50 * MOTORED_MAX_ASYMMETRY
+                           for _, _, r in res.rejected if r.startswith("motored"))
+
+
+def test_pressure_asymmetry_of_constructed_traces():
+    x = np.round(np.arange(-180.0, 180.0 + 1e-9, 0.2), 1)
+    sym = 1.0 + 20.0 * np.exp(-0.5 * ((x - 3.0) / 30.0) ** 2)
+    a, axis = pressure_asymmetry(x, sym)
+    assert a < 1e-12 and axis == pytest.approx(3.0)
+    fired = sym + 10.0 / (1.0 + np.exp(-(x - 5.0) / 4.0)) * np.exp(-np.maximum(x - 5.0, 0.0) / 80.0)
+    assert pressure_asymmetry(x, fired)[0] > 2 * MOTORED_MAX_ASYMMETRY
+    assert np.isnan(pressure_asymmetry(x[:900], sym[:900])[0])  # the test span is not covered
+
+
+@pytest.mark.slow
+def test_tdc_on_motored_cycles(motored, capsys):
+    """`tdc` on motored cycles whose index lies 20 deg off, without an engine file: the loss-angle method,
+    re-centred on the symmetry axes; `--fired` refuses them, naming why."""
+    path = motored / "mc.mcap"
+    assert main(["tdc", str(path), "-o", str(motored / "mc.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "searching there" in out
+    found = float(re.search(r"tdc_offset_deg = ([-+0-9.]+)", (motored / "mc.toml").read_text()).group(1))
+    assert abs(found - 20.0) < 0.5
+    assert main(["tdc", str(path), "--fired"]) == 2
+    err = capsys.readouterr().err
+    assert "the pressure shows motored cycles" in err and "without --fired" in err
+
+
+@pytest.mark.slow
 def test_no_estimate_no_plain_figure(tmp_path, capsys):
-    """Motored cycles, no stated offset: the fired method has nothing to fit, every figure is flagged and
-    no Pmax or IMEP is printed as a result."""
-    _record(tmp_path / "m.mcap", 5.0, 1500.0, 0.0, {}, motored=True)
+    """Too few cycles to estimate (one cylinder, three cycles) and no stated offset: every figure is flagged,
+    no Pmax or IMEP is printed as a result, by `process` or by `info` of the processed file."""
+    one = {"engine": {"n_cylinders": 1, "firing_tdc_deg": (0.0,)}, "adc": {"channels": ("p_cyl1", "p_man")}}
+    _record(tmp_path / "m.mcap", 5.0, 1500.0, 0.0, one, motored=True, cycles=3)
     assert main(["process", str(tmp_path / "m.mcap"), "-o", str(tmp_path / "m_p.mcap"), "-q"]) == 0
     out = capsys.readouterr().out
     assert "none could be estimated" in out and "TDC_UNKNOWN" in out
@@ -88,6 +170,10 @@ def test_no_estimate_no_plain_figure(tmp_path, capsys):
     blocks = [b for b in open_recording(tmp_path / "m_p.mcap").blocks("/derived/cycles")
               if isinstance(b, CycleMetrics)]
     assert blocks and all(b.flags & CycleFlag.TDC_UNKNOWN for b in blocks)
+    assert main(["info", str(tmp_path / "m_p.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert f"warning: {len(blocks)} of {len(blocks)} cylinder-cycles flagged TDC_UNKNOWN" in out
+    assert "no Pmax or IMEP printed" in out and not re.search(r"Pmax [-0-9.]+ bar", out)
 
 
 # ---- the flags, on constructed cycles ------------------------------------------------------------
