@@ -109,8 +109,9 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
              f"  method: {res.method}",
              f"  median {res.offset_deg:+.3f} deg, spread {res.std_deg:.3f} deg std over {res.n} cylinder-cycles "
              f"(per cylinder: {per or '-'}); start of combustion found {res.soc_deg:+.1f} deg (median)",
-             "  known bias: heat loss and blow-by before combustion put the estimate early by up to about the "
-             "motored loss angle (0.5..1 deg; docs/processing-pressure.md)",
+             "  known bias: on the simulator's fired cycles -0.4..+0.2 deg; heat loss and blow-by before combustion "
+             "(not simulated) put the estimate early by up to about the motored loss angle (0.5..1 deg; "
+             "docs/processing-pressure.md)",
              f"  cylinder-cycles used {res.n}, rejected {len(res.rejected)}"]
     for n, example in rejection_groups(res.rejected):
         lines.append(f"    {n} x {example}")

@@ -117,8 +117,8 @@ def test_motored_cycles_without_mode_go_to_the_motored_method(motored, name, cap
 @pytest.mark.slow
 def test_the_pressure_decides_fired_or_motored(fired, motored):
     """The asymmetry about the best mirror axis, per cylinder-cycle, against the recordings' truth: every
-    motored cycle below half the limit, every fired one above twice it (the limit was chosen on other
-    speeds, loads and offsets; docs/processing-pressure.md)."""
+    motored cycle below half the limit, no fired one below it (the limit was chosen on other speeds,
+    loads and offsets; docs/processing-pressure.md)."""
     for d, names, is_motored in ((fired, CASES, False), (motored, MOTORED, True)):
         for name in names:
             res = find_fired_tdc_offset(d / f"{name}.mcap")
