@@ -149,7 +149,7 @@ def test_tdc_finds_the_index_angle_within_0p1_deg(motored):
 
 
 def test_tdc_takes_a_fired_recording_by_the_fired_method(tmp_path, capsys):
-    record(SimTestBed(speed_rpm=1200.0, load_nm=15.0, cycles=5, seed=2,
+    record(SimTestBed(speed_rpm=1200.0, load_nm=15.0, cycles=12, seed=2,
                       config=SimConfig().replace(adc={"sample_rate_hz": 25e3})), tmp_path / "fired.mcap",
            progress=False)
     assert main(["tdc", str(tmp_path / "fired.mcap"), "-o", str(tmp_path / "engine.toml")]) == 0

@@ -98,3 +98,5 @@ def test_importing_walkthrough_runs(tmp_path):
             assert "revolutions excluded" not in out.stdout, out.stdout
     found = tomllib.loads((tmp_path / "recordings" / "bed3_engine_tdc.toml").read_text())["engine"]["tdc_offset_deg"]
     assert abs(found - BED3_INDEX_DEG) < 0.1, found
+    fired = tomllib.loads((tmp_path / "recordings" / "bed3_engine_fired.toml").read_text())["engine"]["tdc_offset_deg"]
+    assert abs(fired - BED3_INDEX_DEG) < 0.5, fired  # step 2b: from the fired cycles
