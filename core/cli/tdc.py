@@ -162,7 +162,7 @@ def run_tdc(args: argparse.Namespace) -> int:
                 print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): the pressure shows "
                       "combustion; estimating from the fired cycles")
                 fired = True
-            elif args.engine is None and math.isfinite(fres.motored_offset_deg):
+            elif (engine is None or engine.tdc_offset_deg is None) and math.isfinite(fres.motored_offset_deg):
                 print(f"no usable motored cycle around tdc_offset_deg = {expected:g}; the symmetry axes of the "
                       f"motored cycles put it near {fres.motored_offset_deg:+.1f} deg: searching there")
                 res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=fres.motored_offset_deg,
