@@ -38,6 +38,8 @@ from ..engine import EngineGeometry
 from ..recording.blocks import CycleMetrics
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
     from .cycle_store import CylinderCycle
 
 __all__ = ["MetricsConfig", "FIGURES", "N_FIGURES", "cycle_metrics_array", "grid_metrics", "peak_bar"]
@@ -99,10 +101,8 @@ def _solve_small(a, b):
 
 
 @numba.njit(cache=True)
-def _poly_max(x, y, degree):
-    """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
-    nearest a stationary point (grid search at 0.01, then Newton on the derivative), and the
-    residual sum of squares."""
+def _poly_fit(x, y, degree):
+    """Coefficients (ascending powers) of the least-squares polynomial through (x, y), |x| <= 1."""
     m = degree + 1
     # normal equations from the power sums: a[r, c] = sum x^(r+c), b[r] = sum x^r y
     sx = np.zeros(2 * m - 1)
@@ -119,7 +119,29 @@ def _poly_max(x, y, degree):
     for r in range(m):
         for c in range(m):
             a[r, c] = sx[r + c]
-    coef = _solve_small(a, b)  # ascending powers
+    return _solve_small(a, b)
+
+
+@numba.njit(cache=True)
+def _poly_rss(x, y, coef):
+    """Residual sum of squares of ``y`` about the polynomial ``coef`` (ascending powers) at ``x``."""
+    m = coef.shape[0]
+    rss = 0.0
+    for i in range(x.shape[0]):
+        r = 0.0
+        for k in range(m - 1, -1, -1):
+            r = r * x[i] + coef[k]
+        rss += (y[i] - r) ** 2
+    return rss
+
+
+@numba.njit(cache=True)
+def _poly_max(x, y, degree):
+    """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
+    nearest a stationary point (grid search at 0.01, then Newton on the derivative), and the
+    residual sum of squares."""
+    m = degree + 1
+    coef = _poly_fit(x, y, degree)
     # coarse search (step 0.01), then Newton: the nearest stationary point of the maximum
     n_grid = 201
     vals = np.empty(n_grid)
@@ -149,13 +171,7 @@ def _poly_max(x, y, degree):
     v = 0.0
     for k in range(m - 1, -1, -1):
         v = v * u + coef[k]
-    rss = 0.0
-    for i in range(x.shape[0]):
-        r = 0.0
-        for k in range(m - 1, -1, -1):
-            r = r * x[i] + coef[k]
-        rss += (y[i] - r) ** 2
-    return v, u, rss
+    return v, u, _poly_rss(x, y, coef)
 
 
 def trapezoid_weights(vol: np.ndarray, i0: int, i1: int) -> np.ndarray:
@@ -265,21 +281,40 @@ def _sampling_bound(p_bar, i):
 
 
 @numba.njit(cache=True)
-def _noise_sigma(p_bar, lo, hi):
-    """Noise standard deviation of samples ``lo .. hi - 1`` from the median |third difference|
-    (var of a third difference of white noise = 20 sigma^2); 0 with fewer than 4 samples."""
-    m = hi - lo - 3
-    if m < 1:
+def _noise_var(p_bar, lo, hi, h, degree, corr):
+    """Noise variance of samples ``lo .. hi - 1``: the median residual variance of the peak's own
+    fit (degree ``degree`` over ``2 h + 1`` samples) on consecutive blocks tiling them, where the
+    trace is smooth and the fit leaves the noise (the peak is a small part of them). On the
+    samples as they are, the noise of an interpolation between coarser samples included, so that
+    it is what the fit at the peak leaves. ``corr`` (>= 1): grid steps per independent sample, the
+    median's bias ``(1 - 2 / 9k)^3`` on ``k = dof / corr`` is divided out. Blocks with a NaN are
+    left out; 0 when fewer than three blocks of ``degree + 3`` samples fit."""
+    length = 2 * h + 1
+    nb = (hi - lo) // length
+    if nb < 3:
+        length, nb = (hi - lo) // 3, 3
+        if length < degree + 3:
+            return 0.0
+    half = 0.5 * (length - 1)
+    x = (np.arange(length) - half) / half
+    dof = length - degree - 1
+    s0 = lo + ((hi - lo) - nb * length) // 2  # the blocks centred in the window
+    v = np.empty(nb)
+    n_ok = 0
+    for b in range(nb):
+        y = p_bar[s0 + b * length:s0 + (b + 1) * length]
+        if np.isnan(y).any():
+            continue
+        v[n_ok] = _poly_rss(x, y, _poly_fit(x, y, degree)) / dof
+        n_ok += 1
+    if n_ok == 0:
         return 0.0
-    d3 = np.empty(m)
-    for j in range(m):
-        k = lo + j
-        d3[j] = abs(p_bar[k + 3] - 3.0 * p_bar[k + 2] + 3.0 * p_bar[k + 1] - p_bar[k])
-    return np.median(d3) / 0.6745 / np.sqrt(20.0)
+    k = max(dof / corr, 1.0)
+    return np.median(v[:n_ok]) / (1.0 - 2.0 / (9.0 * k)) ** 3
 
 
 @numba.njit(cache=True)
-def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out):
+def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, spacing, out):
     """``out[0:2]`` <- Pmax and its angle: the first maximum in the search window, refined
     by :func:`_poly_max` over ``half_width`` either side; returns the highest sample.
 
@@ -287,10 +322,12 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
     above it stands only where it describes its window (residual variance within
     :data:`PMAX_NOISE_ALLOWANCE` standard errors of the noise variance, or below
     :data:`PMAX_FIT_FLOOR_REL`) and stays below what the samples allow (:func:`_sampling_bound`)
-    plus :data:`PMAX_NOISE_ALLOWANCE` noise sigmas; the noise is estimated over the whole
-    search window, where the peak is a small part. Otherwise the window is halved, down to
-    five samples, and the parabola's vertex is taken when no window stands. On a smooth
-    peak the first fit stands."""
+    plus :data:`PMAX_NOISE_ALLOWANCE` noise sigmas; the noise is that the same fit leaves over
+    the search window (:func:`_noise_var`). ``spacing``: the samples' spacing in grid steps;
+    a grid interpolated between coarser samples (``spacing`` > 1) has ``spacing`` times fewer
+    independent values, and the standard errors count those. Otherwise the window is halved,
+    down to five samples, and the parabola's vertex is taken when no window stands. On a
+    smooth peak the first fit stands."""
     n = p_bar.shape[0]
     ia = max(int(np.ceil((search_lo - theta0) / step - 1e-6)), 0)
     ib = min(int(np.ceil((search_hi - theta0) / step - 1e-6)), n)
@@ -312,13 +349,14 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
         out[0] = pmax
         out[1] = theta0 + step * i + u * width
         return best_v
-    sigma = _noise_sigma(p_bar, k, ib)
-    bound = max(vertex, _sampling_bound(p_bar, i)) + PMAX_NOISE_ALLOWANCE * sigma
+    corr = max(spacing, 1.0)
+    noise_var = _noise_var(p_bar, k, ib, h, degree, corr)
+    bound = max(vertex, _sampling_bound(p_bar, i)) + PMAX_NOISE_ALLOWANCE * np.sqrt(noise_var)
     floor = (PMAX_FIT_FLOOR_REL * best_v) ** 2
     h_min = max(2, (degree + 1) // 2)
     while True:
-        dof = max(m - degree - 1, 1)
-        if not pmax > vertex or (pmax <= bound and var <= sigma * sigma * (
+        dof = max((m - degree - 1) / corr, 1.0)
+        if not pmax > vertex or (pmax <= bound and var <= noise_var * (
                 1.0 + PMAX_NOISE_ALLOWANCE * np.sqrt(2.0 / dof)) + floor):
             out[0] = pmax
             out[1] = theta0 + step * i + u * width
@@ -334,14 +372,14 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, ou
 
 
 @numba.njit(cache=True)
-def _peak_rows(theta0, step, p_rows, search_lo, search_hi, half_width, degree, out):
+def _peak_rows(theta0, step, p_rows, search_lo, search_hi, half_width, degree, spacing, out):
     """:func:`_pmax_into` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, 2)."""
     for r in range(p_rows.shape[0]):
-        _pmax_into(theta0, step, p_rows[r], search_lo, search_hi, half_width, degree, out[r])
+        _pmax_into(theta0, step, p_rows[r], search_lo, search_hi, half_width, degree, spacing, out[r])
 
 
-def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray,
-             config: MetricsConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray, config: MetricsConfig | None = None,
+             sample_step_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pmax (bar) and its angle (deg) of pressure rows on one uniform local grid: the one
     Pmax rule, that of the per-cycle figures, for measured and reconstructed traces alike.
 
@@ -353,6 +391,9 @@ def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray,
         Pressure, bar.
     config : MetricsConfig, optional
         Search window, fit half width and degree.
+    sample_step_deg : float, optional
+        Spacing of the samples the rows were interpolated from, deg (None: the rows are the
+        samples, or finer); see :func:`cycle_metrics_array`.
 
     Returns
     -------
@@ -364,7 +405,8 @@ def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray,
     out = np.empty((rows.shape[0], 2))
     if rows.shape[0]:
         _peak_rows(float(theta0_deg), float(step_deg), rows, float(cfg.pmax_search_deg[0]),
-                   float(cfg.pmax_search_deg[1]), float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree), out)
+                   float(cfg.pmax_search_deg[1]), float(cfg.pmax_fit_half_width_deg), int(cfg.pmax_fit_degree),
+                   _spacing(sample_step_deg, step_deg), out)
     return out[:, 0].reshape(p.shape[:-1]), out[:, 1].reshape(p.shape[:-1])
 
 
@@ -417,15 +459,15 @@ def _mfb_into(theta0, step, i_hr0, q, out):
 
 
 @numba.njit(cache=True)
-def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, search_hi, half_width,
+def _cycle_metrics_kernel(theta0, step, p_bar, spacing, vol, w_net, w_gross, search_lo, search_hi, half_width,
                           degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """All per-cycle figures of one cylinder cycle on a uniform local grid.
 
     ``out`` <- the columns of :data:`FIGURES`: pmax_bar, theta_pmax_deg, imep_net, imep_gross, pmep,
-    mfb10, mfb50, mfb90, pmax_sample_bar, heat_j.
+    mfb10, mfb50, mfb90, pmax_sample_bar, heat_j. ``spacing``: that of :func:`_pmax_into`.
     """
     n = p_bar.shape[0]
-    out[8] = _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, out)
+    out[8] = _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, spacing, out)
     # trapezoids sum p dV as sum p_j w_j (trapezoid weights of the range, prepared once)
     net = _dot4(p_bar, w_net, 0, n)
     gross = _dot4(p_bar, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
@@ -438,14 +480,14 @@ def _cycle_metrics_kernel(theta0, step, p_bar, vol, w_net, w_gross, search_lo, s
 
 
 @numba.njit(cache=True)
-def _cycle_metrics_pair(theta0, step, pa, pb, vol, w_net, w_gross, search_lo, search_hi, half_width,
+def _cycle_metrics_pair(theta0, step, pa, pb, sa, sb, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out_a, out_b, qa, qb):
     """:func:`_cycle_metrics_kernel` of two cycles on the same grid, their latency-bound
     sums (IMEP, the running heat sum) side by side; ``qa``, ``qb`` are scratch of
     ``i_hr1 - i_hr0``. The same arithmetic per cycle: bit-identical."""
     n = pa.shape[0]
-    out_a[8] = _pmax_into(theta0, step, pa, search_lo, search_hi, half_width, degree, out_a)
-    out_b[8] = _pmax_into(theta0, step, pb, search_lo, search_hi, half_width, degree, out_b)
+    out_a[8] = _pmax_into(theta0, step, pa, search_lo, search_hi, half_width, degree, sa, out_a)
+    out_b[8] = _pmax_into(theta0, step, pb, search_lo, search_hi, half_width, degree, sb, out_b)
     net_a, net_b = _dot4_pair(pa, pb, w_net, 0, n)
     gross_a, gross_b = _dot4_pair(pa, pb, w_gross, max(min(i_gross0, n - 1), 0), max(min(i_gross1, n), 0))
     _imep_into(net_a, gross_a, v_swept, out_a)
@@ -478,36 +520,54 @@ def _prepared(geometry: EngineGeometry, cfg: MetricsConfig, theta0: float, step:
     return prep
 
 
+def _spacing(sample_step_deg: float | None, step_deg: float) -> float:
+    """The samples' spacing in grid steps (1: the grid's, or finer)."""
+    if sample_step_deg is None or not np.isfinite(sample_step_deg):
+        return 1.0
+    if not sample_step_deg > 0.0:
+        raise ValueError(f"sample_step_deg must be > 0, got {sample_step_deg}")
+    return float(sample_step_deg) / float(step_deg)
+
+
 def _grid_of(th: np.ndarray) -> tuple:
     n = th.shape[0]
     return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
 
 
 @numba.njit(cache=True)
-def _cycle_metrics_rows(theta0, step, p_rows, vol, w_net, w_gross, search_lo, search_hi, half_width,
+def _cycle_metrics_rows(theta0, step, p_rows, spacings, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out):
     """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out``
-    (n_cycles, N_FIGURES), two rows at a time (:func:`_cycle_metrics_pair`)."""
+    (n_cycles, N_FIGURES), two rows at a time (:func:`_cycle_metrics_pair`); ``spacings`` (n_cycles,)."""
     n_rows = p_rows.shape[0]
     qa, qb = np.empty(i_hr1 - i_hr0), np.empty(i_hr1 - i_hr0)
     for r in range(0, n_rows - 1, 2):
-        _cycle_metrics_pair(theta0, step, p_rows[r], p_rows[r + 1], vol, w_net, w_gross, search_lo, search_hi,
-                            half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, out[r],
-                            out[r + 1], qa, qb)
+        _cycle_metrics_pair(theta0, step, p_rows[r], p_rows[r + 1], spacings[r], spacings[r + 1], vol, w_net,
+                            w_gross, search_lo, search_hi, half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1,
+                            n_poly, v_swept, out[r], out[r + 1], qa, qb)
     if n_rows % 2:
-        _cycle_metrics_kernel(theta0, step, p_rows[n_rows - 1], vol, w_net, w_gross, search_lo, search_hi,
-                              half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept,
-                              out[n_rows - 1])
+        _cycle_metrics_kernel(theta0, step, p_rows[n_rows - 1], spacings[n_rows - 1], vol, w_net, w_gross,
+                              search_lo, search_hi, half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly,
+                              v_swept, out[n_rows - 1])
 
 
 def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, config: MetricsConfig | None = None,
-                        runs: Sequence[tuple[int, np.ndarray]] | None = None) -> np.ndarray:
+                        runs: Sequence[tuple[int, np.ndarray]] | None = None,
+                        sample_step_deg: ArrayLike | None = None) -> np.ndarray:
     """The figures of many cylinder cycles as an array (n_cycles, N_FIGURES), columns in the
     order of :data:`FIGURES`; one kernel call per run of cycles
     that :mod:`.cycles` produced together (``runs``: its ``CyclesOut.fine_runs``; cycles
-    outside the runs, or all without them, one call each)."""
+    outside the runs, or all without them, one call each).
+
+    ``sample_step_deg`` (scalar or one per cycle): the crank angle between the ADC samples the
+    fine grid was interpolated from, at each cycle's speed (None: the grid's step or finer).
+    Where the samples are coarser than the grid, the interpolated values between them are not
+    independent: the Pmax rule counts its standard errors on the samples (:func:`_pmax_into`).
+    """
     cfg = config if config is not None else MetricsConfig()
     out = np.empty((len(ccs), N_FIGURES))
+    sample_step = np.broadcast_to(np.asarray(np.nan if sample_step_deg is None else sample_step_deg,
+                                             dtype=np.float64), (len(ccs),))
     # (start, stop, rows or None); the gaps between runs as single cycles
     spans: list[tuple[int, int, np.ndarray | None]] = []
     i = 0
@@ -519,21 +579,22 @@ def cycle_metrics_array(ccs: Sequence[CylinderCycle], geometry: EngineGeometry, 
     for i, j, rows in spans:
         theta0, step, n = _grid_of(ccs[i].theta_local_deg)
         prep = _prepared(geometry, cfg, theta0, step, n)
+        spacing = np.nan_to_num(sample_step[i:j] / step, nan=1.0)
         if rows is None:
             p = np.ascontiguousarray(ccs[i].p_bar, dtype=np.float64)
-            _cycle_metrics_kernel(theta0, step, p, *prep, out[i])
+            _cycle_metrics_kernel(theta0, step, p, float(spacing[0]), *prep, out[i])
         else:
-            _cycle_metrics_rows(theta0, step, rows, *prep, out[i:j])
+            _cycle_metrics_rows(theta0, step, rows, spacing, *prep, out[i:j])
     return out
 
 
 def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometry: EngineGeometry,
-                 config: MetricsConfig | None = None) -> np.ndarray:
+                 config: MetricsConfig | None = None, sample_step_deg: float | None = None) -> np.ndarray:
     """The figures of :data:`FIGURES` for every row of ``p_rows`` (n_rows, n), (n_rows, N_FIGURES).
 
     Every row is one cylinder cycle on the same uniform local grid ``theta0_deg + step_deg k``,
     which must span -360 .. 360 deg (the net IMEP is the trapezoidal sum over the whole
-    grid); the kernel of :func:`cycle_metrics_array`.
+    grid); the kernel of :func:`cycle_metrics_array` (``sample_step_deg`` as there).
     """
     cfg = config if config is not None else MetricsConfig()
     p = np.ascontiguousarray(p_rows, dtype=np.float64)
@@ -545,7 +606,8 @@ def grid_metrics(theta0_deg: float, step_deg: float, p_rows: np.ndarray, geometr
                          "-360 .. 360 deg")
     out = np.empty((p.shape[0], N_FIGURES))
     if p.shape[0]:
-        _cycle_metrics_rows(float(theta0_deg), float(step_deg), p,
+        spacings = np.full(p.shape[0], _spacing(sample_step_deg, step_deg))
+        _cycle_metrics_rows(float(theta0_deg), float(step_deg), p, spacings,
                             *_prepared(geometry, cfg, float(theta0_deg), float(step_deg), n), out)
     return out
 

@@ -427,6 +427,28 @@ def _release_kinematics(state: PipelineState, new: list, out: list) -> PipelineS
     return evolve(state, held=())
 
 
+def _sample_step_deg(ccs: Sequence, pressure: PressureState | None) -> np.ndarray | None:
+    """The crank angle between two ADC samples at each cycle's speed (deg), for the Pmax rule
+    (:func:`.metrics.cycle_metrics_array`): the speed between the firing TDCs of the cycles
+    before and after it (all cylinders, by angle), with one cycle that of the pressure stage's
+    latest crank nodes; None without a sample rate or a speed."""
+    fs = pressure.sample_rate_hz if pressure is not None else 0.0
+    if not ccs or not fs > 0.0:
+        return None
+    if len(ccs) >= 2:
+        order = np.argsort([cc.firing_tdc_deg for cc in ccs])
+        deg = np.array([ccs[i].firing_tdc_deg for i in order])
+        t = np.array([ccs[i].t_firing_tdc_s for i in order])
+        speed = np.empty(len(ccs))
+        speed[order] = np.gradient(deg, t)
+    else:
+        th, t = pressure.node_theta, pressure.node_t
+        if th.shape[0] < 2 or not t[-1] > t[0]:
+            return None
+        speed = np.full(1, (th[-1] - th[0]) / (t[-1] - t[0]))
+    return np.where(speed > 0.0, speed / fs, np.nan)
+
+
 def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
     cfg = state.config
     for ec in cyc_out.engine_cycles:
@@ -436,7 +458,8 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
     ccs = cyc_out.cylinder_cycles
     flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None)
     # columns (metrics.FIGURES): pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90, pmax sample (, heat)
-    figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs).tolist()
+    figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs,
+                                  _sample_step_deg(ccs, state.pressure)).tolist()
     for cc, m, fl in zip(ccs, figures, flags):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],

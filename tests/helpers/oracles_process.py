@@ -75,15 +75,38 @@ def sampling_bound(p: np.ndarray, i: int) -> float:
     return best
 
 
+def noise_var(p: np.ndarray, h: int, degree: int = 4, corr: float = 1.0) -> float:
+    """The noise variance of ``p`` as the Pmax rule sees it: the median residual variance of a
+    degree-``degree`` least-squares polynomial on blocks of ``2 h + 1`` samples tiling ``p``
+    (centred; three blocks of a third of ``p`` when fewer fit, 0 when those are shorter than
+    ``degree + 3``), blocks with a NaN left out, divided by the median's bias ``(1 - 2 / 9k)^3``
+    of a chi-square with ``k = dof / corr`` degrees of freedom (``corr`` samples per independent one)."""
+    length = 2 * h + 1
+    nb = len(p) // length
+    if nb < 3:
+        length, nb = len(p) // 3, 3
+        if length < degree + 3:
+            return 0.0
+    x = np.linspace(-1.0, 1.0, length)
+    s0 = (len(p) - nb * length) // 2
+    dof = length - degree - 1
+    v = [float(np.sum((y - np.polyval(np.polyfit(x, y, degree), x)) ** 2)) / dof
+         for y in (p[s0 + b * length:s0 + (b + 1) * length] for b in range(nb)) if not np.isnan(y).any()]
+    if not v:
+        return 0.0
+    return float(np.median(v)) / (1.0 - 2.0 / (9.0 * max(dof / corr, 1.0))) ** 3
+
+
 def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float, float] = (-90.0, 120.0),
                  half_width_deg: float = 8.0, degree: int = 4, noise_allowance: float = 3.0,
-                 floor_rel: float = 1e-4) -> tuple[float, float]:
+                 floor_rel: float = 1e-4, sample_step_deg: float | None = None) -> tuple[float, float]:
     """Pmax (bar) and its angle (deg): the top sample refined by a least-squares quartic over
     ``half_width_deg`` either side. A fit at or below the 3-point parabola's vertex stands; one
     above it stands if it stays below :func:`sampling_bound` plus ``noise_allowance`` noise sigmas
-    (median |third difference| over the search window / 0.6745 / sqrt 20) and leaves a residual
-    variance below ``sigma^2 (1 + noise_allowance sqrt(2 / dof)) + (floor_rel top)^2``; else it is
-    retried on half the window, down to five samples, then the parabola's vertex is taken.
+    (:func:`noise_var` over the search window) and leaves a residual variance below
+    ``sigma^2 (1 + noise_allowance sqrt(2 / dof)) + (floor_rel top)^2``, ``dof`` counted on the
+    samples (``sample_step_deg``, the grid's step when None or finer); else it is retried on half
+    the window, down to five samples, then the parabola's vertex is taken.
 
     Parameters
     ----------
@@ -102,11 +125,16 @@ def pmax_refined(theta_deg: ArrayLike, p_bar: ArrayLike, search_deg: tuple[float
         ym, yp = p[i - 1], p[i + 1]
         delta = float(np.clip(0.5 * (ym - yp) / (ym - 2 * p[i] + yp), -0.5, 0.5))
         vertex = p[i] - 0.25 * (ym - yp) * delta
-    sigma = np.median(np.abs(np.diff(p[ia:ib], 3))) / 0.6745 / np.sqrt(20.0) if ib - ia >= 4 else 0.0
+    corr = max(1.0, (sample_step_deg or step) / step)
+    k = ia
+    while k < ib - 1 and np.isnan(p[k]):
+        k += 1
+    sigma = np.sqrt(noise_var(p[k:ib], h, degree, corr))
     bound = max(vertex, sampling_bound(p, i)) + noise_allowance * sigma
     h_min = max(2, (degree + 1) // 2)
     while True:
-        limit = sigma ** 2 * (1 + noise_allowance * np.sqrt(2.0 / max(m - degree - 1, 1))) + (floor_rel * p[i]) ** 2
+        dof = max((m - degree - 1) / corr, 1.0)
+        limit = sigma ** 2 * (1 + noise_allowance * np.sqrt(2.0 / dof)) + (floor_rel * p[i]) ** 2
         if pmax <= vertex or (pmax <= bound and var <= limit):
             return pmax, theta
         if h <= h_min:
@@ -215,7 +243,7 @@ def cycle_metrics(cc: Any, geometry: EngineGeometry,
     if p.dtype != np.float64 or not p.flags.c_contiguous:
         p = np.ascontiguousarray(p, dtype=np.float64)
     out = np.empty(len(FIGURES))
-    _cycle_metrics_kernel(theta0, step, p, *_prepared(geometry, cfg, theta0, step, n), out)
+    _cycle_metrics_kernel(theta0, step, p, 1.0, *_prepared(geometry, cfg, theta0, step, n), out)
     return CycleFigures(cc.cycle, cc.cylinder, *out.tolist())
 
 
