@@ -2,14 +2,22 @@
 evaluation's): the top sample refined by a least-squares quartic, narrowed on peaks too
 sharp for its window. Against the true peak of single-zone traces with fast (diesel-like)
 and slow heat release, on the processing grid (0.1 deg) and the model's (1 deg), with and
-without noise, and against the plain-NumPy reference in tests/helpers/oracles_process.py."""
+without noise, on the grid interpolated between coarser ADC samples, against the
+simulator's truth, and against the plain-NumPy reference in tests/helpers/oracles_process.py."""
 
 import numpy as np
 import pytest
 from helpers.oracles_process import pmax_refined
+from helpers.processing import calibration
 
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.engine import EngineGeometry
+from crankpress.process.interp import lagrange4
 from crankpress.process.metrics import FIGURES, grid_metrics, peak_bar
+from crankpress.process.pipeline import PipelineConfig, run
+from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
 
 GEOM = EngineGeometry()
 FINE_DEG = 0.01
@@ -190,3 +198,96 @@ def test_a_sharper_peak_at_0p1_and_0p5_deg():
             th = np.arange(-360.0, 360.0 + step / 2, step) + phase * step
             pmax, _ = peak_bar(th[0], step, diesel_like_bar(th, 0.4)[None, :])
             assert abs(pmax[0] / p_true - 1.0) < 0.002, (step, phase)
+
+
+# ---- a grid interpolated between coarser ADC samples ---------------------------------------------
+def _interpolated(th, p, sample_deg, phase, rng, sigma_bar, grid_deg=0.1):
+    """``p`` sampled every ``sample_deg`` (phase in samples) with white noise, then put on the
+    ``grid_deg`` grid -360..360 by the pressure stage's 4-point cubic: between the samples the
+    grid carries no new noise."""
+    th_s = np.arange(-365.0, 365.0, sample_deg) + phase * sample_deg
+    raw = np.interp(th_s, th, p) + rng.normal(0.0, sigma_bar, th_s.size)
+    grid = np.round(np.arange(-360.0, 360.0 + grid_deg / 2, grid_deg), 6)
+    return grid, lagrange4(th_s, raw, grid)
+
+
+@pytest.mark.parametrize("sample_deg", [0.156, 0.48, 0.72])
+def test_a_grid_between_coarse_samples_is_refined_as_well_as_the_full_window_fit(sample_deg):
+    """The noise is what the fit leaves on the rest of the search window, counted on the samples
+    (0.02 bar per sample). Where the +-8 deg quartic describes the peak (the slowest burn) it
+    stands in every row; where it misses the peak's shape by more than the noise (it is 0.08 deg
+    late on the 30-deg burn) the narrower window may win; on no peak is the rule's angle worse
+    than the full window's, and Pmax stays within 0.2 % of the true peak."""
+    rng = np.random.default_rng(17)
+    for burn in SMOOTH:
+        th, p = single_zone_trace(*burn)
+        p_true, theta_true, _ = _true_peak(th, p)
+        rows, grid = [], None
+        for phase in np.linspace(0.0, 0.95, 12):
+            grid, row = _interpolated(th, p, sample_deg, phase, rng, 0.02)
+            rows.append(row)
+        rows = np.array(rows)
+        pmax, theta = peak_bar(grid[0], 0.1, rows, sample_step_deg=sample_deg)
+        plain = np.array([pmax_refined(grid, r, noise_allowance=np.inf) for r in rows])
+        if burn == SMOOTH[2]:
+            np.testing.assert_allclose(pmax, plain[:, 0], rtol=1e-12)
+        assert np.mean(np.abs(theta - theta_true)) <= np.mean(np.abs(plain[:, 1] - theta_true)) + 0.005, burn
+        assert np.max(np.abs(pmax / p_true - 1.0)) < 0.002, burn
+        for r in range(0, rows.shape[0], 3):  # the NumPy reference, told the same spacing
+            ref = pmax_refined(grid, rows[r], sample_step_deg=sample_deg)
+            assert pmax[r] == pytest.approx(ref[0], rel=1e-9) and theta[r] == pytest.approx(ref[1], abs=1e-6)
+
+
+@pytest.mark.parametrize("sample_deg", [0.48, 1.0])
+def test_a_sharp_peak_between_coarse_samples_is_still_narrowed(sample_deg):
+    """The diesel-like peak sampled every 0.48 / 1 deg and interpolated onto 0.1 deg: the full
+    window overshoots by more than 1 %, the rule stays within 0.2 % of the true peak (noiseless
+    and with 0.05 bar per sample)."""
+    p_true, _ = _diesel_truth()
+    th = np.arange(-370.0, 370.0, 1e-3)
+    p = diesel_like_bar(th)
+    rng = np.random.default_rng(23)
+    for phase in np.linspace(0.0, 0.9, 10):
+        for sigma_bar in (0.0, 0.05):
+            grid, row = _interpolated(th, p, sample_deg, phase, rng, sigma_bar)
+            pmax, _ = peak_bar(grid[0], 0.1, row[None, :], sample_step_deg=sample_deg)
+            assert abs(pmax[0] / p_true - 1.0) < 0.002, (phase, sigma_bar)
+            assert pmax_refined(grid, row, noise_allowance=np.inf)[0] / p_true - 1.0 > 0.01
+
+
+def test_sample_step_deg_must_be_positive():
+    th, p = single_zone_trace(*SMOOTH[0])
+    ths, ps = _sampled(th, p, 1.0)
+    with pytest.raises(ValueError, match="sample_step_deg must be > 0"):
+        peak_bar(ths[0], 1.0, ps[None, :], sample_step_deg=0.0)
+
+
+#: A six-cylinder engine (firing order 1-5-3-6-2-4) for the simulated recordings.
+SIX = {"n_cylinders": 6, "firing_tdc_deg": (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)}
+
+
+# (the simulator stops with "ran past the drawn cycles" on some cycle counts: 30 at 4000 rpm, 32 runs)
+@pytest.mark.parametrize("engine, rate_hz, rpm, cycles", [("six", 25e3, 3000.0, 30), ("default", 50e3, 4000.0, 32)])
+def test_simulated_recordings_with_coarse_adc_samples_against_the_truth(engine, rate_hz, rpm, cycles):
+    """ADC samples 0.72 and 0.48 deg apart (25 kHz at 3000 rpm, six cylinders; 50 kHz at
+    4000 rpm, the default engine), the fine grid 0.1 deg: through the chain, Pmax and its angle
+    against the simulator's truth. The rule keeps the full window as on fine samples (before the
+    noise was counted on the samples, 33 % and 16 % of the cycles fell to a narrow window or the
+    vertex: mean |angle error| 0.14 and 0.05 deg, up to 1.1 deg)."""
+    cfg = SimConfig()
+    if engine == "six":
+        cfg = cfg.replace(engine=SIX, adc={"channels": tuple(f"p_cyl{i}" for i in range(1, 7)) + ("p_man",),
+                                           "sample_rate_hz": rate_hz})
+    else:
+        cfg = cfg.replace(adc={"sample_rate_hz": rate_hz})
+    tb = SimTestBed(config=cfg, speed_rpm=rpm, load_nm=20.0, cycles=cycles, seed=1)
+    blocks = list(tb.blocks())
+    pc = PipelineConfig.for_recording(RecordingInfo.from_metadata(tb.metadata()), kind="encoder",
+                                      calibration=calibration())
+    ms = [b for b in run(blocks, pc) if isinstance(b, B.CycleMetrics)]
+    truth = {(b.cycle, b.cylinder): b for b in blocks if isinstance(b, B.TruthCycle)}
+    assert len(ms) >= 25 * cfg.engine.n_cylinders
+    d_theta = np.array([m.theta_pmax_deg - truth[(m.cycle, m.cylinder)].theta_pmax_deg for m in ms])
+    d_p = np.array([m.pmax_bar / truth[(m.cycle, m.cylinder)].pmax_bar - 1.0 for m in ms])
+    assert abs(np.mean(d_theta)) < 0.05 and np.mean(np.abs(d_theta)) < 0.05 and np.max(np.abs(d_theta)) < 0.2
+    assert abs(np.mean(d_p)) < 0.0005 and np.max(np.abs(d_p)) < 0.003
