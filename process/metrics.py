@@ -11,7 +11,10 @@ From a pegged :class:`~crankpress.process.cycles.CylinderCycle` (fine grid):
   peak too sharp for that window (a diesel-like rise of 7 bar/deg and more, where the
   quartic overshoots the samples by 1-3 %) a fit above the samples stands only where it
   describes its window and stays within what the samples and the noise allow; else the
-  window is narrowed (:func:`_pmax_into`). ``pmax_sample_bar`` is the highest sample itself.
+  window is narrowed (:func:`_pmax_into`). The noise is what the same fit leaves elsewhere
+  in the search window (:func:`_noise_var`), counted on the ADC samples where the grid is
+  interpolated between coarser ones (``sample_step_deg``). ``pmax_sample_bar`` is the
+  highest sample itself.
   :func:`peak_bar` is the same rule for any rows, the evaluation's for reconstructions;
 * ``imep_net_bar`` (full -360..360 deg), ``imep_gross_bar`` (compression + expansion,
   -180..180 deg), ``pmep_bar = gross - net`` (positive = pumping loss): trapezoidal
