@@ -284,6 +284,22 @@ def _sampling_bound(p_bar, i):
 
 
 @numba.njit(cache=True)
+def _orthonormal_powers(length, degree):
+    """Rows ``0 .. degree``: an orthonormal basis of the polynomials of that degree on ``length``
+    equally spaced points in [-1, 1] (Gram-Schmidt of the powers, twice)."""
+    half = 0.5 * (length - 1)
+    x = (np.arange(length) - half) / half
+    q = np.empty((degree + 1, length))
+    for k in range(degree + 1):
+        w = x ** k
+        for _ in range(2):
+            for r in range(k):
+                w = w - np.dot(q[r], w) * q[r]
+        q[k] = w / np.sqrt(np.dot(w, w))
+    return q
+
+
+@numba.njit(cache=True)
 def _noise_var(p_bar, lo, hi, h, degree, corr):
     """Noise variance of samples ``lo .. hi - 1``: the median residual variance of the peak's own
     fit (degree ``degree`` over ``2 h + 1`` samples) on consecutive blocks tiling them, where the
@@ -298,17 +314,28 @@ def _noise_var(p_bar, lo, hi, h, degree, corr):
         length, nb = (hi - lo) // 3, 3
         if length < degree + 3:
             return 0.0
-    half = 0.5 * (length - 1)
-    x = (np.arange(length) - half) / half
+    q = _orthonormal_powers(length, degree)
+    m = degree + 1
     dof = length - degree - 1
     s0 = lo + ((hi - lo) - nb * length) // 2  # the blocks centred in the window
     v = np.empty(nb)
+    c = np.empty(m)
     n_ok = 0
     for b in range(nb):
-        y = p_bar[s0 + b * length:s0 + (b + 1) * length]
-        if np.isnan(y).any():
+        j0 = s0 + b * length
+        y0 = p_bar[j0 + length // 2]  # (the residual is the same about any level; less cancellation)
+        ss = 0.0
+        c[:] = 0.0
+        for j in range(length):  # residual = |y|^2 - the squares of its projections
+            y = p_bar[j0 + j] - y0
+            ss += y * y
+            for r in range(m):
+                c[r] += q[r, j] * y
+        if not ss == ss:  # a NaN in the block
             continue
-        v[n_ok] = _poly_rss(x, y, _poly_fit(x, y, degree)) / dof
+        for r in range(m):
+            ss -= c[r] * c[r]
+        v[n_ok] = max(ss, 0.0) / dof
         n_ok += 1
     if n_ok == 0:
         return 0.0
