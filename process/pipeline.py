@@ -340,6 +340,7 @@ class PipelineState:
     tooth_origin: int | None = None  # ticks from ADC sample 0 to the first tooth
     cam: CamState | None = None  # tooth path with a cam: its edges until the phase is decided
     angle_blocks: tuple = ()  # angle path: the analogue blocks, processed at the end (pipeline_flush)
+    last_tdc: tuple = ()  # (cylinder, firing TDC deg, time s) of each cylinder's latest cycle (the Pmax rule's speed)
 
 
 def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
@@ -427,29 +428,23 @@ def _release_kinematics(state: PipelineState, new: list, out: list) -> PipelineS
     return evolve(state, held=())
 
 
-def _sample_step_deg(ccs: Sequence, pressure: PressureState | None) -> np.ndarray | None:
-    """The crank angle between two ADC samples at each cycle's speed (deg), for the Pmax rule
-    (:func:`.metrics.cycle_metrics_array`): the speed between the firing TDCs of the cycles
-    before and after it (all cylinders, by angle), with one cycle that of the pressure stage's
-    latest crank nodes; None without a sample rate or a speed."""
-    fs = pressure.sample_rate_hz if pressure is not None else 0.0
-    if not ccs or not fs > 0.0:
-        return None
-    if len(ccs) >= 2:
-        order = np.argsort([cc.firing_tdc_deg for cc in ccs])
-        deg = np.array([ccs[i].firing_tdc_deg for i in order])
-        t = np.array([ccs[i].t_firing_tdc_s for i in order])
-        speed = np.empty(len(ccs))
-        speed[order] = np.gradient(deg, t)
-    else:
-        th, t = pressure.node_theta, pressure.node_t
-        if th.shape[0] < 2 or not t[-1] > t[0]:
-            return None
-        speed = np.full(1, (th[-1] - th[0]) / (t[-1] - t[0]))
-    return np.where(speed > 0.0, speed / fs, np.nan)
+def _sample_step_deg(ccs: Sequence, last_tdc: tuple, sample_rate_hz: float) -> tuple[np.ndarray | None, tuple]:
+    """The crank angle between two ADC samples at each cycle's speed (deg; NaN where not known),
+    for the Pmax rule (:func:`.metrics.cycle_metrics_array`), and the new ``last_tdc``. The speed
+    is that from the firing TDC of the same cylinder's previous cycle to the cycle's own: the
+    same whatever blocks the data came in (the first cycle of a cylinder has none)."""
+    last = {c: (deg, t) for c, deg, t in last_tdc}
+    step = np.full(len(ccs), np.nan)
+    for j, cc in enumerate(ccs):
+        prev = last.get(cc.cylinder)
+        if prev is not None and cc.firing_tdc_deg > prev[0] and cc.t_firing_tdc_s > prev[1] and sample_rate_hz > 0:
+            step[j] = (cc.firing_tdc_deg - prev[0]) / (cc.t_firing_tdc_s - prev[1]) / sample_rate_hz
+        last[cc.cylinder] = (cc.firing_tdc_deg, cc.t_firing_tdc_s)
+    return (step if ccs else None), tuple((c, *v) for c, v in sorted(last.items()))
 
 
-def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
+def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> PipelineState:
+    """The derived blocks of a cycles step into ``out``; the state with the cycles' firing TDCs."""
     cfg = state.config
     for ec in cyc_out.engine_cycles:
         t0 = float(ec.t_s[0])
@@ -458,8 +453,9 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
     ccs = cyc_out.cylinder_cycles
     flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None)
     # columns (metrics.FIGURES): pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90, pmax sample (, heat)
-    figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs,
-                                  _sample_step_deg(ccs, state.pressure)).tolist()
+    fs = state.pressure.sample_rate_hz if state.pressure is not None else 0.0
+    sample_step, last_tdc = _sample_step_deg(ccs, state.last_tdc, fs)
+    figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs, sample_step).tolist()
     for cc, m, fl in zip(ccs, figures, flags):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
@@ -469,6 +465,7 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> None:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",
                             {"cycle": str(sk.cycle), "cylinder": str(sk.cylinder)}))
+    return evolve(state, last_tdc=last_tdc) if last_tdc != state.last_tdc else state
 
 
 def pipeline_step(state: PipelineState, block: object) -> tuple[PipelineState, list]:
@@ -538,7 +535,7 @@ def _downstream(state: PipelineState, item: B.AnalogBlock | AnalogRun | Revoluti
             changes["cycles"] = c_state
             state = evolve(state, **changes)
             changes = {}
-            _cycle_outputs(state, c_out, out)
+            state = _cycle_outputs(state, c_out, out)
     if changes:
         state = evolve(state, **changes)
     if grids or state.held:
@@ -602,7 +599,7 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
     if state.cycles is not None:
         c_state, c_out = cycles_flush(state.cycles)
         state = evolve(state, cycles=c_state)
-        _cycle_outputs(state, c_out, out)
+        state = _cycle_outputs(state, c_out, out)
     if _phase(state) is None and (state.held or grids):
         cam = " (no cam edge inside a valid revolution)" if state.cam is not None else ""
         if state.config.kind == "encoder" or state.cycles is None or (state.pressure is not None
@@ -643,11 +640,11 @@ def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
             assert state.cycles is not None  # set above
             c_state, c_out = cycles_step(state.cycles, p_out)
             state = evolve(state, cycles=c_state)
-            _cycle_outputs(state, c_out, out)
+            state = _cycle_outputs(state, c_out, out)
     assert state.cycles is not None
     c_state, c_out = cycles_flush(state.cycles)
     state = evolve(state, cycles=c_state)
-    _cycle_outputs(state, c_out, out)
+    state = _cycle_outputs(state, c_out, out)
     cyl = cfg.cycles_config().indicated
     kept = (keep_block(b, axis, cfg.firing_tdc_deg, cyl, shift_s) for b in out)
     return state, [b for b in kept if b is not None]

@@ -8,7 +8,7 @@ simulator's truth, and against the plain-NumPy reference in tests/helpers/oracle
 import numpy as np
 import pytest
 from helpers.oracles_process import pmax_refined
-from helpers.processing import calibration
+from helpers.processing import calibration, split_blocks
 
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
@@ -291,3 +291,8 @@ def test_simulated_recordings_with_coarse_adc_samples_against_the_truth(engine, 
     d_p = np.array([m.pmax_bar / truth[(m.cycle, m.cylinder)].pmax_bar - 1.0 for m in ms])
     assert abs(np.mean(d_theta)) < 0.05 and np.mean(np.abs(d_theta)) < 0.05 and np.max(np.abs(d_theta)) < 0.2
     assert abs(np.mean(d_p)) < 0.0005 and np.max(np.abs(d_p)) < 0.003
+    if engine == "six":  # the samples' spacing comes from each cylinder's own cycles: the same in any blocks
+        again = [b for b in run(split_blocks(blocks, 3), pc) if isinstance(b, B.CycleMetrics)]
+        key = lambda m: (m.cycle, m.cylinder)  # noqa: E731
+        assert [(key(m), m.pmax_bar, m.theta_pmax_deg) for m in sorted(again, key=key)] == \
+            [(key(m), m.pmax_bar, m.theta_pmax_deg) for m in sorted(ms, key=key)]
