@@ -410,7 +410,7 @@ def _cam_step(state: PipelineState, out: list, block: B.CounterBlock | None = No
     if cam.phase_deg is not None and state.cycles is not None and state.cycles.phase_deg is None:
         c_state, c_out = cycles_step(evolve(state.cycles, phase_deg=cam.phase_deg), PressureOut())
         state = evolve(state, cycles=c_state)
-        _cycle_outputs(state, c_out, out)
+        state = _cycle_outputs(state, c_out, out)
     return state
 
 
