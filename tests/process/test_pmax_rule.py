@@ -117,6 +117,11 @@ def test_peak_bar_is_the_figure_of_the_per_cycle_metrics():
     pmax, theta = peak_bar(ths[0], 0.1, ps[None, :])
     assert fig[FIGURES.index("pmax_bar")] == pmax[0]
     assert fig[FIGURES.index("theta_pmax_deg")] == theta[0]
+    # on a grid between coarse samples, told their spacing, too
+    grid, row = _interpolated(th, p, 0.72, 0.3, np.random.default_rng(2), 0.05)
+    fig = grid_metrics(grid[0], 0.1, row[None, :], GEOM, sample_step_deg=0.72)[0]
+    pmax, theta = peak_bar(grid[0], 0.1, row[None, :], sample_step_deg=0.72)
+    assert (fig[FIGURES.index("pmax_bar")], fig[FIGURES.index("theta_pmax_deg")]) == (pmax[0], theta[0])
 
 
 def test_rows_of_any_leading_shape_and_a_nan_sample():
