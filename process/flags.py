@@ -59,12 +59,14 @@ def flag_counts(flags: Sequence[int]) -> dict[CycleFlag, int]:
 
 
 def cov_problem(values: Sequence[float]) -> str | None:
-    """Why the COV of ``values`` cannot be a test point's spread (a mean at or below 0, or a COV
-    above :data:`COV_ABSURD_PERCENT`), else None."""
+    """Why the COV of ``values`` cannot be a test point's spread (fewer than two values, a mean at
+    or below 0, or a COV above :data:`COV_ABSURD_PERCENT`), else None."""
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     if not v.size:
         return "no finite value"
+    if v.size < 2:
+        return "one cycle has no spread"
     mean = float(v.mean())
     if not mean > 0.0:
         return f"mean {mean:.3g} at or below 0"

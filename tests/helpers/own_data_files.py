@@ -152,6 +152,29 @@ def bench_csv(path: Path) -> None:
         np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.8f", "%.4f", "%.4f", "%.6f"))
 
 
+def short_csv(path: Path) -> None:
+    """Case 4b's CSV: case 4's engine and columns, 0.2 s at 72 kS/s (two cycles at 1200 rpm), the
+    first TDC pulse 150 deg into the data, the time column printed to 1 us (steps of 13 and 14 us)."""
+    fs = 72e3
+    cfg = BENCH_CFG.replace(adc={"channels": ("p_cyl1",), "sample_rate_hz": fs})
+    bed = SimTestBed(cfg, speed_rpm=1200, load_nm=30, cycles=6, seed=9, keep_edge_times=True)
+    adc = [b for b in bed.blocks() if isinstance(b, B.AnalogBlock)]
+    ch = adc[0].channels[0]
+    p_volts = _cat(adc, "codes")[:, 0] * ch.volts_per_code + ch.volts_offset
+    t = np.arange(p_volts.size) / fs
+    rev, deg = bed.truth_edge_times_s("rev"), bed.truth_edge_times_s("deg")
+    period = float(np.median(np.diff(deg)))
+    rng = np.random.default_rng(2)
+    enc = _square(t, deg, 0.5 * period, 0.6 / fs) + rng.normal(0, 0.05, t.size)
+    tdc = _square(t, rev, 3.0 * period, 0.6 / fs) + rng.normal(0, 0.05, t.size)
+    i0 = int(np.searchsorted(t, rev[1] - 150.0 * 360 * period / 360))  # 150 deg before the second pulse
+    rows = slice(i0, i0 + int(round(0.2 * fs)))
+    with open(path, "w") as f:
+        f.write("Time [s],Encoder A [V],TDC [V],Pressure [V]\n")
+        np.savetxt(f, np.column_stack([t[rows] - t[i0], enc[rows], tdc[rows], p_volts[rows]]), delimiter=",",
+                   fmt=("%.6f", "%.4f", "%.4f", "%.6f"))
+
+
 def angle_csv(path: Path) -> None:
     """Case 5's angle-domain export: the pegged (absolute) pressure of a simulated 3-cylinder
     engine at 1600 rpm, 1 deg steps, one row per angle, the cycles stacked with a cycle column."""
@@ -191,6 +214,7 @@ def make_walkthrough_files(rec_dir: Path) -> None:
     bed3_motored(rec_dir / "bed3_motored.mcap")
     scope_txt(rec_dir / "scope.txt")
     bench_csv(rec_dir / "bench.csv")
+    short_csv(rec_dir / "short.csv")
     angle_csv(rec_dir / "angle.csv")
     logic_csv(rec_dir / "logic.csv")
     for name, text in doc_files().items():

@@ -202,3 +202,4 @@ def test_cov_problem():
     assert cov_problem([10.0, 10.5, 9.5]) is None
     assert "at or below 0" in cov_problem([-0.4, 0.1, -0.9])
     assert "above 100" in cov_problem([0.1, 5.0, 0.1, 0.05])
+    assert "one cycle" in cov_problem([22.7]) and "one cycle" in cov_problem([22.7, float("nan")])

@@ -93,6 +93,11 @@ def test_importing_walkthrough_runs(tmp_path):
         assert out.returncode == 0, f"docs/importing.md: `{cmd}` failed:\n{out.stdout[-1500:]}\n{out.stderr[-3000:]}"
         if cmd.startswith("crankpress process recordings/bed3.mcap -o"):
             assert "no engine description" not in out.stderr
+        if cmd.startswith("crankpress import recordings/short.csv"):  # the quantised time column's rate
+            assert "72000.000" in out.stdout and "is printed to 1e-06 s" in out.stdout, out.stdout
+        if cmd.startswith("crankpress process recordings/short.mcap"):  # the short capture keeps its cycle
+            kept = re.search(r"CycleMetrics\s+(\d+)", out.stdout)
+            assert kept and int(kept.group(1)) >= 1, out.stdout
         if cmd.startswith("crankpress process recordings/logic.mcap"):  # the edge list's cam fixed the phase
             assert "cycle phase from the cam: its edge at 100.0 deg" in out.stdout, out.stdout
             assert "revolutions excluded" not in out.stdout, out.stdout
