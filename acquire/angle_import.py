@@ -42,6 +42,7 @@ from ..conventions import CYCLE_DEG
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
+from .import_map import check_keys
 from .sources import Option, Source, SourceError
 from .text_table import TextTable
 
@@ -105,16 +106,6 @@ def is_angle_mapping(path: str | Path) -> bool:
     return isinstance(data.get("angle"), dict)
 
 
-def _keys(where: str, table: object, allowed: set) -> dict:
-    if not isinstance(table, dict):
-        raise SourceError(f"mapping: [{where}] must be a table")
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise SourceError(f"mapping: unknown key(s) {', '.join(unknown)} in [{where}]; "
-                          f"allowed: {', '.join(sorted(allowed))}")
-    return table
-
-
 def _num(where: str, v: object, *, positive: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
         raise SourceError(f"mapping: {where} = {v!r}; it must be a {'number > 0' if positive else 'finite number'}")
@@ -130,7 +121,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
                           f"known: angle, csv, {', '.join(_ENGINE_TABLES)}")
     if "angle" not in data:
         raise SourceError(f"mapping {path}: no [angle] table (the angle column of an angle-domain export)")
-    angle = dict(_keys("angle", data["angle"], _ANGLE_KEYS))
+    angle = dict(check_keys("angle", data["angle"], _ANGLE_KEYS))
     chans = angle.pop("channels", {})
     if not isinstance(chans, dict):
         raise SourceError("mapping: [angle.channels] must hold tables [angle.channels.p_cyl<N>]")
@@ -158,7 +149,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
         elif not (role.startswith(_ROLE_PREFIX) and m.isdigit() and int(m) >= 1 and not m.startswith("0")):
             raise SourceError(f"mapping: angle.channels.{role}: the role must be p_cyl<N> (N = 1, 2, ...) or "
                               f"{MANIFOLD_CHANNEL} (absolute manifold pressure, for two-BDC pegging)")
-        _keys(f"angle.channels.{role}", t, _CHANNEL_KEYS)
+        check_keys(f"angle.channels.{role}", t, _CHANNEL_KEYS)
         if ("column" in t) == ("columns" in t):
             raise SourceError(f"mapping: angle.channels.{role} needs column = \"...\" (long form) or "
                               "columns = [...] / \"glob*\" (wide form: one column per cycle)")
@@ -172,7 +163,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
     if not any(r != MANIFOLD_CHANNEL for _, r in roles):
         raise SourceError(f"mapping {path}: [angle.channels.p_cyl<N>] maps no pressure column")
     m = AngleMap(angle=angle, channels={r: chans[r] for _, r in sorted(roles)},
-                 csv=dict(_keys("csv", data.get("csv", {}), _TEXT_KEYS)), text=text)
+                 csv=dict(check_keys("csv", data.get("csv", {}), _TEXT_KEYS)), text=text)
     if len({"columns" in t for t in m.channels.values()}) > 1:
         raise SourceError("mapping: every angle.channels table gives column (long form) or every one columns "
                           "(wide form), not a mix")

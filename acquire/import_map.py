@@ -79,7 +79,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "MappedFileSource", "load_map", "build_blocks", "place_counters", "counters_metadata",
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "build_blocks", "place_counters", "counters_metadata",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
@@ -175,7 +175,9 @@ class MappedFileSource(Source):
         return cls(path, mapping, block_s=block_s)  # type: ignore[call-arg]  # the subclasses' __init__
 
 
-def _check_keys(where, table, allowed):
+def check_keys(where: str, table: object, allowed: set) -> dict:
+    """``table`` (a mapping's ``[where]``) when it is a table of only ``allowed`` keys whose names
+    and places are strings; else a :class:`SourceError` naming the table and the key."""
     if not isinstance(table, dict):
         raise SourceError(f"mapping: [{where}] must be a table")
     unknown = sorted(set(table) - allowed)
@@ -186,6 +188,7 @@ def _check_keys(where, table, allowed):
         if key in table and not isinstance(table[key], str):
             raise SourceError(f"mapping: [{where}] {key} = {table[key]!r} must be a string "
                               f"(e.g. {key} = \"...\" in quotes)")
+    return table
 
 
 def load_map(path: str | Path) -> ImportMap:
@@ -207,7 +210,7 @@ def load_map(path: str | Path) -> ImportMap:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
                           f"known: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
     m = ImportMap(text=text, csv=data.get("csv", {}))
-    _check_keys("csv", m.csv, CSV_KEYS)
+    check_keys("csv", m.csv, CSV_KEYS)
     if any(k in data for k in ENGINE_SECTIONS):
         try:
             m.engine = EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
@@ -223,18 +226,18 @@ def load_map(path: str | Path) -> ImportMap:
             continue
         if role not in ("rev", "deg"):
             raise SourceError(f"mapping: counter role must be rev or deg (or the key trigger_ticks), got {role!r}")
-        _check_keys(f"counters.{role}", t, _COUNTER_KEYS)
+        check_keys(f"counters.{role}", t, _COUNTER_KEYS)
         if t.get("kind", "edge_timestamp") not in ("edge_timestamp", "period"):
             raise SourceError(f"mapping: counters.{role}.kind must be edge_timestamp or period")
         m.counters[role] = t
     analog = dict(data.get("analog", {}))
     chans = analog.pop("channels", {})
-    _check_keys("analog", analog, {"sample_rate_hz"})
+    check_keys("analog", analog, {"sample_rate_hz"})
     m.analog = analog
     for role, t in chans.items():
         if not ANALOG_ROLES.match(role):
             raise SourceError(f"mapping: analogue role {role!r} is not p_cyl<N>, p_man or cam")
-        _check_keys(f"analog.channels.{role}", t, _ANALOG_KEYS)
+        check_keys(f"analog.channels.{role}", t, _ANALOG_KEYS)
         step = t.get("quantise_step")
         if step is not None and not (isinstance(step, (int, float)) and not isinstance(step, bool)
                                      and math.isfinite(step) and step > 0):
@@ -242,14 +245,14 @@ def load_map(path: str | Path) -> ImportMap:
                               "number > 0 (the code step, in the units of the samples, e.g. volts)")
         m.analog_channels[role] = t
     for name, t in data.get("sampled", {}).items():
-        _check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
+        check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
         if name == "cam":
             t.setdefault("kind", "cam")
         _check_kind(f"sampled.{name}", name, t)
         _check_sampled(name, t)
         m.sampled[name] = t
     for name, t in data.get("edges", {}).items():
-        _check_keys(f"edges.{name}", t, _EDGE_KEYS)
+        check_keys(f"edges.{name}", t, _EDGE_KEYS)
         if name == "cam":
             t.setdefault("kind", "cam")
         _check_kind(f"edges.{name}", name, t)

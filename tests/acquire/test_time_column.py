@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers.own_data_files import BENCH_CFG, _square
+from helpers.own_data_files import bench_signals, write_bench_csv
 
 from crankpress.acquire.csv_import import CsvSource, time_quantum
-from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
 from crankpress.process.offline import measured_speed_rpm
-from crankpress.recording import blocks as B
 from crankpress.recording.reader import open_recording
 
 FS = 72e3
@@ -62,21 +60,8 @@ def bench72(tmp_path_factory):
     """A 72 kHz bench export (sampled 1 ppr and 360 ppr tracks, cylinder 1's volts), time printed
     to 1 us, and the true crank speed (revolutions over time of the simulator's index edges)."""
     d = tmp_path_factory.mktemp("t72")
-    cfg = BENCH_CFG.replace(adc={"channels": ("p_cyl1",), "sample_rate_hz": FS})
-    bed = SimTestBed(cfg, speed_rpm=RPM, load_nm=25, cycles=6, seed=3, keep_edge_times=True)
-    blocks = list(bed.blocks())
-    adc = [b for b in blocks if isinstance(b, B.AnalogBlock)]
-    ch = adc[0].channels[0]
-    p_volts = np.concatenate([b.codes for b in adc])[:, 0] * ch.volts_per_code + ch.volts_offset
-    t = np.arange(p_volts.size) / FS
-    rev, deg = bed.truth_edge_times_s("rev"), bed.truth_edge_times_s("deg")
-    period = float(np.median(np.diff(deg)))
-    rng = np.random.default_rng(5)
-    enc = _square(t, deg, 0.5 * period, 0.6 / FS) + rng.normal(0, 0.05, t.size)
-    tdc = _square(t, rev, 3.0 * period, 0.6 / FS) + rng.normal(0, 0.05, t.size)
-    with open(d / "bench72.csv", "w") as f:
-        f.write("Time [s],Encoder A [V],TDC [V],Pressure [V]\n")
-        np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.6f", "%.4f", "%.4f", "%.6f"))
+    t, enc, tdc, p_volts, rev = bench_signals(FS, speed_rpm=RPM, load_nm=25, cycles=6, seed=3, noise_seed=5)
+    write_bench_csv(d / "bench72.csv", t, enc, tdc, p_volts, time_fmt="%.6f")
     inside = rev[(rev > 0) & (rev < t[-1])]
     return d, 60.0 * (inside.size - 1) / (inside[-1] - inside[0])
 

@@ -134,45 +134,45 @@ def _square(t, rising, width_s, tau_s):
     return 5.0 * v
 
 
-def bench_csv(path: Path) -> None:
-    """Case 4's CSV: time, the sampled A track and TDC pulse (0-5 V, noisy), cylinder 1's volts."""
-    bed = SimTestBed(BENCH_CFG, speed_rpm=1300, load_nm=30, cycles=10, seed=6, keep_edge_times=True)
-    blocks = list(bed.blocks())
-    adc = [b for b in blocks if isinstance(b, B.AnalogBlock)]
-    ch = adc[0].channels[0]
-    p_volts = _cat(adc, "codes")[:, 0] * ch.volts_per_code + ch.volts_offset
-    t = np.arange(p_volts.size) / BENCH_FS
-    rev, deg = bed.truth_edge_times_s("rev"), bed.truth_edge_times_s("deg")
-    period = float(np.median(np.diff(deg)))
-    rng = np.random.default_rng(1)
-    enc = _square(t, deg, 0.5 * period, 0.6 / BENCH_FS) + rng.normal(0, 0.05, t.size)
-    tdc = _square(t, rev, 3.0 * period, 0.6 / BENCH_FS) + rng.normal(0, 0.05, t.size)
-    with open(path, "w") as f:
-        f.write("Time [s],Encoder A [V],TDC [V],Pressure [V]\n")
-        np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=("%.8f", "%.4f", "%.4f", "%.6f"))
-
-
-def short_csv(path: Path) -> None:
-    """Case 4b's CSV: case 4's engine and columns, 0.2 s at 72 kS/s (two cycles at 1200 rpm), the
-    first TDC pulse 150 deg into the data, the time column printed to 1 us (steps of 13 and 14 us)."""
-    fs = 72e3
+def bench_signals(fs: float, *, speed_rpm: float, load_nm: float, cycles: int, seed: int,
+                  noise_seed: int) -> tuple:
+    """Case 4's engine as a bench records it at ``fs``: (time s, A track V, TDC pulse V (both 0-5 V,
+    noisy), cylinder 1's volts, the true TDC pulse times s)."""
     cfg = BENCH_CFG.replace(adc={"channels": ("p_cyl1",), "sample_rate_hz": fs})
-    bed = SimTestBed(cfg, speed_rpm=1200, load_nm=30, cycles=6, seed=9, keep_edge_times=True)
+    bed = SimTestBed(cfg, speed_rpm=speed_rpm, load_nm=load_nm, cycles=cycles, seed=seed, keep_edge_times=True)
     adc = [b for b in bed.blocks() if isinstance(b, B.AnalogBlock)]
     ch = adc[0].channels[0]
     p_volts = _cat(adc, "codes")[:, 0] * ch.volts_per_code + ch.volts_offset
     t = np.arange(p_volts.size) / fs
     rev, deg = bed.truth_edge_times_s("rev"), bed.truth_edge_times_s("deg")
     period = float(np.median(np.diff(deg)))
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(noise_seed)
     enc = _square(t, deg, 0.5 * period, 0.6 / fs) + rng.normal(0, 0.05, t.size)
     tdc = _square(t, rev, 3.0 * period, 0.6 / fs) + rng.normal(0, 0.05, t.size)
-    i0 = int(np.searchsorted(t, rev[1] - 150.0 * 360 * period / 360))  # 150 deg before the second pulse
-    rows = slice(i0, i0 + int(round(0.2 * fs)))
+    return t, enc, tdc, p_volts, rev
+
+
+def write_bench_csv(path: Path, t, enc, tdc, p_volts, time_fmt: str = "%.8f") -> None:
+    """The bench's columns as its CSV export prints them."""
     with open(path, "w") as f:
         f.write("Time [s],Encoder A [V],TDC [V],Pressure [V]\n")
-        np.savetxt(f, np.column_stack([t[rows] - t[i0], enc[rows], tdc[rows], p_volts[rows]]), delimiter=",",
-                   fmt=("%.6f", "%.4f", "%.4f", "%.6f"))
+        np.savetxt(f, np.column_stack([t, enc, tdc, p_volts]), delimiter=",", fmt=(time_fmt, "%.4f", "%.4f", "%.6f"))
+
+
+def bench_csv(path: Path) -> None:
+    """Case 4's CSV: time, the sampled A track and TDC pulse (0-5 V, noisy), cylinder 1's volts."""
+    t, enc, tdc, p_volts, _ = bench_signals(BENCH_FS, speed_rpm=1300, load_nm=30, cycles=10, seed=6, noise_seed=1)
+    write_bench_csv(path, t, enc, tdc, p_volts)
+
+
+def short_csv(path: Path) -> None:
+    """Case 4b's CSV: case 4's engine and columns, 0.2 s at 72 kS/s (two cycles at 1200 rpm), the
+    first TDC pulse 150 deg into the data, the time column printed to 1 us (steps of 13 and 14 us)."""
+    fs = 72e3
+    t, enc, tdc, p_volts, rev = bench_signals(fs, speed_rpm=1200, load_nm=30, cycles=6, seed=9, noise_seed=2)
+    i0 = int(np.searchsorted(t, rev[1] - 150.0 / (6.0 * 1200)))  # 150 deg before the second pulse
+    rows = slice(i0, i0 + int(round(0.2 * fs)))
+    write_bench_csv(path, t[rows] - t[i0], enc[rows], tdc[rows], p_volts[rows], time_fmt="%.6f")
 
 
 def angle_csv(path: Path) -> None:
