@@ -79,7 +79,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "build_blocks", "place_counters", "counters_metadata",
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "build_blocks", "place_counters",
+           "counters_metadata",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
