@@ -297,6 +297,8 @@ class RecordingInfo:
             kind = None
         channels = analog_channels if analog_channels is not None else analog_channel_names(metadata)
         engine, note = _recorded_engine(metadata)
+        if kind is RecordingKind.ANGLE_DOMAIN and engine.tdc_offset_deg is None:
+            engine = dataclasses.replace(engine, tdc_offset_deg=0.0)  # its axis counts from firing TDC (zero_deg)
         tp = metadata.get("test_point")
         prov = metadata.get("provenance")
         return cls(kind=kind, engine=engine, engine_note=note, topics=topics, skip_tooth_beside_gap=bool(skip),

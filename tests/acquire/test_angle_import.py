@@ -297,6 +297,7 @@ def test_single_cycle_restart_form_and_cli(root, capsys):
     assert main(["info", str(root / "single.mcap")]) == 0
     out = capsys.readouterr().out
     assert "kind: angle_domain" in out and 'form: "single"' in out
+    assert "TDC offset 0 deg" in out  # the axis counts from firing TDC: the offset is known
     assert main(["train", str(root / "single_p.mcap"), "-o", str(root / "m.npz"), "--quiet"]) != 0
     assert "no crank kinematics" in capsys.readouterr().err
 
