@@ -1,6 +1,6 @@
 """One model across the operating map, as a user gets it, on two engines that are neither
 of the study's: recordings processed and trained with `crankpress train A B C D`, scored
-at an unseen point between the trained ones (the case issue 16 was filed on).
+at an unseen point between the trained ones (the case that found the inverse model's swing).
 
 * ``bed3``: docs/importing.md's bed 3 (999 cc three-cylinder, 71.9 x 82 mm, a lighter
   flywheel and reciprocating mass, its own encoder pattern, the index 1.35 deg after TDC,

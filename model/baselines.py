@@ -529,7 +529,7 @@ class LaggedInverse(InverseModel):
     the gas torque filtered by the crank train and the driveline's torsional mode, and a
     few earlier accelerations let a linear map undo that filter. Why first order: linear
     in the speed, each coefficient is interpolated between two trained speeds, where a
-    higher-order polynomial of the pooled speeds swings (docs/model.md, *Issue 16*).
+    higher-order polynomial of the pooled speeds swings (docs/model.md, *One model across the map*).
 
     Parameters
     ----------

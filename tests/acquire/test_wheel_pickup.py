@@ -1,5 +1,5 @@
 """Real crank wheels: the simulated tooth pickup, automatic thresholds, wheel detection and
-the synchronisation's tolerance beside the gap (issue 15, item 6).
+the synchronisation's tolerance beside the gap.
 
 The pickup signals carry an attenuated (or split) tooth before the gap that moves from
 revolution to revolution (gap ratios 2.5-5), DC offset, noise and amplitude drift; they are

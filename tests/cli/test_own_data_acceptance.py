@@ -1,4 +1,4 @@
-"""Your own engine, your own data: the acceptance cases of issue 15, end to end through the CLI.
+"""Your own engine, your own data: the acceptance cases, end to end through the CLI.
 
 Each case is a recording of an engine the simulator was not built for, exported the way a
 test bed or a scope would export it (TDMS with DAQmx scaling, a tab-separated text export,

@@ -173,8 +173,8 @@ def test_issue16_acceptance_rows_follow_the_numbers(report):
 
 
 def test_the_report_says_what_the_prior_adds(report):
-    """The multi-condition RAGD learns on the lagged inverse; the paragraph under issue 16's
-    rows counts where the network beats its prior alone, from the numbers."""
+    """The multi-condition RAGD learns on the lagged inverse; the paragraph under the
+    multi-condition rows counts where the network beats its prior alone, from the numbers."""
     import copy
 
     _, text, raw = report

@@ -1,4 +1,4 @@
-"""Any crank wheel (issue 23, item 2): the Wheel type, detection, the generalised teeth kernel.
+"""Any crank wheel: the Wheel type, detection, the generalised teeth kernel.
 
 Simulated 36-2-1, 36-2-2-2 (H4, H6), 36-1 and 12+1 wheels go through the sampled-signal
 path (a pickup signal imported with no wheel stated) and the CAN tooth path (a CAN log

@@ -1,5 +1,5 @@
 """RecordingInfo and PipelineConfig.for_recording: one description of a recording, one way to
-configure the chain (issue 22). The first tests failed on main (view of a CAN log ran the
+configure the chain. The first tests failed before it existed (view of a CAN log ran the
 encoder chain; record --source can --process wrote no derived topics)."""
 
 import threading
