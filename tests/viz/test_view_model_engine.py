@@ -1,7 +1,6 @@
 """``crankpress view FILE --model M`` scores with the recording's engine (before the one
 description of a recording it built its cycles without the recording's metadata, so it scored
-a four-cylinder recording with
-the built-in three-cylinder engine)."""
+a four-cylinder recording with the built-in three-cylinder engine)."""
 
 import numpy as np
 import pytest
