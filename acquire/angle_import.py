@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from ..conventions import CYCLE_DEG
-from ..engine_description import EngineDescription, EngineFileError, EngineSource
+from ..engine_description import EngineDescription
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
-from .import_map import check_keys
+from .import_map import ENGINE_SECTIONS, check_keys, mapping_engine
 from .sources import Option, Source, SourceError
 from .text_table import TextTable
 
@@ -65,7 +65,6 @@ _ANGLE_KEYS = {"column", "unit", "step_deg", "zero_deg", "cycle_column", "speed_
                "channels"}
 _CHANNEL_KEYS = {"column", "columns", "unit", "unit_per_volt", "unit_offset", "sensor"}
 _TEXT_KEYS = {"delimiter", "columns", "decimal", "skip_rows"}
-_ENGINE_TABLES = ("engine", "pegging", "operating_point")
 _ROLE_PREFIX = "p_cyl"
 
 
@@ -115,10 +114,10 @@ def _num(where: str, v: object, *, positive: bool = False) -> float:
 def load_angle_map(path: str | Path) -> AngleMap:
     """Read and validate an angle-domain mapping (errors name the table and key)."""
     data, text = _read_toml(path)
-    unknown = sorted(set(data) - {"angle", "csv", *_ENGINE_TABLES})
+    unknown = sorted(set(data) - {"angle", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)} beside [angle]; "
-                          f"known: angle, csv, {', '.join(_ENGINE_TABLES)}")
+                          f"known: angle, csv, {', '.join(ENGINE_SECTIONS)}")
     if "angle" not in data:
         raise SourceError(f"mapping {path}: no [angle] table (the angle column of an angle-domain export)")
     angle = dict(check_keys("angle", data["angle"], _ANGLE_KEYS))
@@ -169,12 +168,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
                           "(wide form), not a mix")
     if m.wide and "cycle_column" in angle:
         raise SourceError("mapping: [angle] cycle_column is for the long form; the wide form has one column per cycle")
-    if any(k in data for k in _ENGINE_TABLES):
-        try:
-            m.engine = EngineDescription.from_tables({k: data[k] for k in _ENGINE_TABLES if k in data},
-                                                     f"mapping {path}", EngineSource.MAPPING)
-        except EngineFileError as exc:
-            raise SourceError(str(exc)) from None
+    m.engine = mapping_engine(data, path)
     return m
 
 

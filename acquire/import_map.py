@@ -79,13 +79,13 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "build_blocks", "place_counters",
-           "counters_metadata",
+__all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_engine", "build_blocks",
+           "place_counters", "counters_metadata",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
-ENGINE_SECTIONS = ("engine", "operating_point")
+ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
 #: Allowed analogue roles (p_cyl<N> for any N >= 1).
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
@@ -192,6 +192,18 @@ def check_keys(where: str, table: object, allowed: set) -> dict:
     return table
 
 
+def mapping_engine(data: dict, path: str | Path) -> EngineDescription | None:
+    """The engine description a mapping holds in its :data:`ENGINE_SECTIONS` tables (None when
+    it has none); an error in them is a :class:`SourceError` naming the mapping."""
+    if not any(k in data for k in ENGINE_SECTIONS):
+        return None
+    try:
+        return EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
+                                             f"mapping {path}", EngineSource.MAPPING)
+    except EngineFileError as exc:
+        raise SourceError(str(exc)) from None
+
+
 def load_map(path: str | Path) -> ImportMap:
     """Read and validate a mapping TOML file (errors name the offending table/key)."""
     try:
@@ -212,12 +224,7 @@ def load_map(path: str | Path) -> ImportMap:
                           f"known: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
     m = ImportMap(text=text, csv=data.get("csv", {}))
     check_keys("csv", m.csv, CSV_KEYS)
-    if any(k in data for k in ENGINE_SECTIONS):
-        try:
-            m.engine = EngineDescription.from_tables({k: data[k] for k in ENGINE_SECTIONS if k in data},
-                                                     f"mapping {path}", EngineSource.MAPPING)
-        except EngineFileError as exc:
-            raise SourceError(str(exc)) from None
+    m.engine = mapping_engine(data, path)
     for role, t in data.get("counters", {}).items():
         if role == "trigger_ticks":
             if not isinstance(t, int) or isinstance(t, bool) or t < 0:

@@ -160,3 +160,25 @@ def test_other_rates_and_units(tmp_path, fs, decimals, unit, scale):
     assert rows == n
     assert abs(src._fs / fs - 1) < (1e-12 if steps.size == 1 else 1e-6)
     assert bool(src.time_notes) == (steps.size > 1)  # said only where the printed precision decided
+
+
+def test_a_mappings_pegging_table_reaches_processing(bench72):
+    """``[pegging] method = "absolute"`` in a time-domain mapping is the recording's pegging: the
+    trace equals ``--pegging absolute`` on the same file and differs from the default pegging."""
+    from crankpress.process.dataset import load_cycles
+
+    d, _ = bench72
+    data = d / "bench72.csv"
+    (d / "m_abs.toml").write_text(MAPPING.format(extra="") + '\n[pegging]\nmethod = "absolute"\n')
+    (d / "m_plain.toml").write_text(MAPPING.format(extra=""))
+    runs = {"mapping": ("m_abs.toml", []), "option": ("m_plain.toml", ["--pegging", "absolute"]),
+            "default": ("m_plain.toml", [])}
+    p = {}
+    for name, (mapping, opts) in runs.items():
+        raw = d / f"peg_{name}.mcap"
+        assert main(["import", str(data), "--map", str(d / mapping), "-o", str(raw), "--overwrite", "-q"]) == 0
+        assert main(["process", str(raw), "-o", str(d / f"peg_{name}_p.mcap"), "--overwrite", "-q", *opts]) == 0
+        p[name] = load_cycles(d / f"peg_{name}_p.mcap").metrics["pmax_bar"]
+    assert np.isfinite(p["mapping"]).any()
+    assert np.array_equal(p["mapping"], p["option"], equal_nan=True)
+    assert not np.allclose(p["mapping"], p["default"], equal_nan=True)
