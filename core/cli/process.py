@@ -203,6 +203,8 @@ def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineD
                 f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
         return {}, note
     where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
+    if not args.quiet:  # the summary says what was found; this pass over the file takes a while
+        print("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
         res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
         why = res.usable()
@@ -221,7 +223,6 @@ def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineD
                         f"{mres.thermodynamic.std_deg:.2f} deg std over cycles; method: thermodynamic loss angle, "
                         f"the curve symmetry within {mres.disagreement_deg:.2f} deg); to make it permanent, write it "
                         f"into {where}: `crankpress tdc {args.file} -o engine.toml`")
-                print(note)
                 return {"tdc_offset_deg": mres.offset_deg}, note
     except TdcError as e:
         res, why = None, str(e)
@@ -229,12 +230,10 @@ def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineD
         note = (f"warning: no tdc_offset_deg stated and none could be estimated from the pressure ({why}): "
                 f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
                 "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
-        print(note)
         return {}, note
     note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
             f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
             f"write it into {where}: `crankpress tdc {args.file} --fired -o engine.toml`")
-    print(note)
     return {"tdc_offset_deg": res.offset_deg}, note
 
 
