@@ -67,6 +67,14 @@ def _print_damage(res: ScanResult) -> None:
     for c in res.chunks:
         if not c.kept:
             print(f"  chunk at byte {c.offset}: dropped: {c.reason}")
+    for part in res.parts[1:]:
+        print(f"  another MCAP file starts at byte {part.start}: files written one after the other")
+    if len(res.parts) > 1:
+        first = [c for c in res.kept_chunks if res.part_at(c.offset) == 0]
+        print(f"recover would keep the first file's {len(first)} intact chunks ({sum(c.messages for c in first)} "
+              f"messages) and, with --split, write each further file to its own: "
+              f"crankpress recover {res.path} -o FIXED.mcap --split")
+        return
     print(f"recover would keep {len(res.kept_chunks)} of {len(res.chunks)} chunks "
           f"({res.kept_messages()} messages), {len(res.metadata)} metadata records, "
           f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
@@ -211,22 +219,39 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
             "Copy every message of every intact chunk of an interrupted or damaged recording "
             "into a new, finished file: damaged chunks (CRC mismatch, cut off, bad zstd frame) "
             "are skipped and reported, the chunks after them kept; a damaged summary or footer "
-            "is rebuilt. The input is only read; the output must be a new file."
+            "is rebuilt. The input is only read; the output must be a new file.\n\n"
+            "A file holding more than one recording (files concatenated, another recording's "
+            "data or repeated chunks in it) is never merged: the output holds the first recording, "
+            "each of its messages once; what was found is listed with its byte offset and recover "
+            "exits with status 1. With --split every recording found is written, the first to "
+            "OUTPUT, the next ones to OUTPUT's name with .2, .3, ... before its suffix "
+            "(fixed.mcap, fixed.2.mcap, ...), and the exit status is 0."
         ),
-        epilog="example:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap",
+        epilog=("examples:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap\n"
+                "  crankpress recover joined.mcap -o parts.mcap --split    # parts.mcap, parts.2.mcap, ..."),
     )
     add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
-    add_write_options(p, "new output file", required=True, quiet=False)
+    add_write_options(p, "new output file (the first recording found)", required=True, quiet=False)
+    p.add_argument("--split", action="store_true",
+                   help="write each further recording found in the file to OUTPUT.2.mcap, OUTPUT.3.mcap, ...")
 
 
 def run_recover(args: argparse.Namespace) -> int:
-    from ..recording.recover import recover
+    import sys
 
-    report = recover(args.file, args.output, overwrite=args.overwrite)
-    state = "was already complete" if report.was_complete else "was cut off or damaged"
-    print(f"{args.file} {state}; wrote {args.output}")
+    from ..recording.recover import recover, split_path
+
+    report = recover(args.file, args.output, overwrite=args.overwrite, split=args.split)
+    several = len(report.recordings) > 1
+    if report.not_one_recording:
+        state = f"holds {len(report.recordings)} recordings" if several else "holds repeated data"
+    else:
+        state = "was already complete" if report.was_complete else "was cut off or damaged"
+    print(f"{args.file} {state}; wrote {args.output}" + (" (the first recording)" if several else ""))
     kept = len(report.chunks) - len(report.dropped_chunks)
-    print(f"  kept {report.messages} messages ({kept} of {len(report.chunks)} chunks) up to log time "
+    chunks = (f"{report.recordings[0].chunks} chunks; {kept} of {len(report.chunks)} chunks in the file intact"
+              if report.not_one_recording else f"{kept} of {len(report.chunks)} chunks")
+    print(f"  kept {report.messages} messages ({chunks}) up to log time "
           f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
           f"{report.attachments} attachments")
     for c in report.dropped_chunks:
@@ -235,6 +260,30 @@ def run_recover(args: argparse.Namespace) -> int:
         print(f"  damaged {d}")
     if report.orphan_messages:
         print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
+    for f in report.findings:
+        print(f"  found at {f}")
+    if report.repeated_messages:
+        print(f"  left out {report.repeated_messages} repeated messages (each message is kept once)")
+    for r in report.recordings[1:]:
+        where = f"wrote {r.output}" if r.output is not None else (
+            "not written: its description (the 'crankpress' metadata record) is not there"
+            if args.split else "not written")
+        print(f"  recording {r.number} from byte {r.start}: {r.messages} messages, {r.metadata} metadata records, "
+              f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}")
+    if not report.not_one_recording:
+        return 0
+    if not args.split:
+        what = (f"{len(report.recordings) - 1} further recording(s) were left out; to write each to its own "
+                f"file ({split_path(args.output, 2).name}, ...), run again with --split" if several else
+                "the repeated copies were left out; run again with --split to accept that")
+        print(f"{args.file}: not one recording: {args.output} holds the first one, each message once; {what}",
+              file=sys.stderr)
+        return 1
+    lost = [r for r in report.unwritten]
+    if lost:
+        print(f"{args.file}: recording(s) {', '.join(str(r.number) for r in lost)} could not be written "
+              "(no description survived); the others were", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,15 +1,27 @@
-"""Rewrite a cut-off or damaged recording whole: every message of every intact chunk.
+"""Rewrite a cut-off or damaged recording whole: every message of every intact chunk, once.
 
 :func:`recover` scans the source with :func:`crankpress.recording.scan.scan` (which does
 not trust the file's summary or footer, skips damaged chunks and resynchronises on the
 next valid chunk) and writes a new, finished recording of everything that survived.
+
+A crash only ever cuts a recording short or damages bytes; it never adds data. What a
+crash cannot leave is found and never merged into the output (:class:`Finding`): another
+MCAP file after (or inside) the first (``cat a.mcap b.mcap``), a second recording
+description or a changed metadata section, a schema or channel id defined again
+differently, messages whose per-channel sequence number goes back (the recorder numbers
+every channel 0, 1, 2, ...), and messages or metadata records repeated with the same
+sequence number, log time and bytes. Each new recording found starts a
+:class:`FoundRecording`; the first one is written to ``dst`` with each of its messages
+exactly once, and with ``split`` every further one to its own file (:func:`split_path`).
 """
 
 from __future__ import annotations
 
+import zlib
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
@@ -20,40 +32,139 @@ from .recorder import PROFILE, ROOT_METADATA
 from .scan import ChunkReport, Damage, ScanResult, iter_chunk_records, scan
 from .schema import PACKAGE
 
+#: :attr:`Finding.kind` values.
+ANOTHER_FILE = "another file"  #: an MCAP magic and Header after the first: files concatenated
+NEW_RECORDING = "new recording"  #: metadata, schemas, channels or sequence numbers start again
+REPEATED = "repeated"  #: messages or metadata records already kept, found again
+TIME_BACK = "time back"  #: log time goes back while the sequence numbers go on (kept; a note)
+
+
+@dataclass(frozen=True)
+class Finding:
+    """Something in the source that a crash cannot leave, where it is and what recover did with it."""
+
+    offset: int  #: byte offset in the source (of the record, chunk or opening magic)
+    kind: str  #: ANOTHER_FILE, NEW_RECORDING, REPEATED or TIME_BACK
+    text: str  #: one line, without the offset
+
+    def __str__(self) -> str:
+        return f"byte {self.offset}: {self.text}"
+
+
+@dataclass
+class FoundRecording:
+    """One recording found in the source: the first, or one that starts at ``start``."""
+
+    number: int  #: 1 for the first, 2, 3, ... in file order
+    start: int  #: byte offset where it starts (0 for the first)
+    why: str = ""  #: what starts it (empty for the first)
+    messages: int = 0
+    chunks: int = 0  #: chunks that gave it messages
+    metadata: int = 0
+    attachments: int = 0
+    orphan_messages: int = 0  #: messages whose schema/channel definition did not survive
+    first_time_ns: int | None = None
+    last_time_ns: int = 0
+    has_description: bool = False  #: its root metadata record is there (it can be written)
+    output: Path | None = None  #: where it was written (None: not written)
+
 
 @dataclass(frozen=True)
 class RecoveryReport:
-    """What :func:`recover` kept, and per chunk what was dropped and why."""
+    """What :func:`recover` kept, and per chunk what was dropped and why.
+
+    ``messages``, ``metadata``, ``attachments``, ``last_time_ns`` and ``orphan_messages`` are
+    those written to ``dst`` (the first recording); ``recordings`` lists every recording found."""
 
     messages: int
     metadata: int
     attachments: int
     bytes_in: int
     last_time_ns: int
-    was_complete: bool  #: the source was finished and undamaged
+    was_complete: bool  #: the source was one finished, undamaged recording
     chunks: list[ChunkReport] = field(default_factory=list)
     damage: list[Damage] = field(default_factory=list)
     #: messages of intact chunks left out because no schema/channel definition survived
     orphan_messages: int = 0
+    recordings: list[FoundRecording] = field(default_factory=list)
+    findings: list[Finding] = field(default_factory=list)
+    repeated_messages: int = 0  #: messages found again and not kept twice
 
     @property
     def dropped_chunks(self) -> list[ChunkReport]:
         return [c for c in self.chunks if not c.kept]
 
+    @property
+    def not_one_recording(self) -> bool:
+        """The source holds more than what one crashed recording leaves (``findings`` other than notes)."""
+        return any(f.kind != TIME_BACK for f in self.findings)
+
+    @property
+    def unwritten(self) -> list[FoundRecording]:
+        """Recordings found but not written (all but the first without ``split``; any without a description)."""
+        return [r for r in self.recordings if r.output is None]
+
+
+def split_path(dst: str | Path, number: int) -> Path:
+    """The file of the ``number``-th recording found in a source: ``dst`` itself for the first,
+    ``NAME.2.mcap``, ``NAME.3.mcap``, ... beside it for the further ones."""
+    dst = Path(dst)
+    return dst if number == 1 else dst.with_name(f"{dst.stem}.{number}{dst.suffix}")
+
 
 def _is_crankpress(res: ScanResult) -> bool:
     if any(m.name == ROOT_METADATA for _, m in res.metadata):
         return True
-    schemas = {**res.summary_schemas, **res.schemas}
-    return any(s.name.startswith(PACKAGE + ".") for s in schemas.values())
+    return any(s.name.startswith(PACKAGE + ".") for p in res.parts
+               for s in [*p.summary_schemas.values(), *p.schemas.values()])
 
 
-def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> RecoveryReport:
-    """Copy every intact record of ``src`` into a new, finished recording ``dst``.
+def _data_key(record: Message) -> tuple[int, int]:
+    return record.log_time, zlib.crc32(record.data)
+
+
+class _Recording:
+    """The state of one recording while the source is read: its definitions, the sequence
+    numbers seen per topic, and its writer (None when it is only counted)."""
+
+    def __init__(self, found: FoundRecording, part: int, first_in_part: bool) -> None:
+        self.found = found
+        self.part = part
+        self.first_in_part = first_in_part  #: may use its file's summary for lost definitions
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.meta: dict[str, tuple[int, dict[str, str]]] = {}  # name -> (offset, value)
+        self.last_seq: dict[str, tuple[int, int, int]] = {}  # topic -> (sequence, log_time, offset)
+        self.seen: dict[str, dict[int, tuple[int, int]]] = {}  # topic -> sequence -> (log_time, crc)
+        self.last_time: dict[str, int] = {}
+        self.writer: Writer | None = None
+        self.schema_map: dict[int, int] = {}
+        self.channel_map: dict[int, int] = {}
+
+    def conflict(self, records: list[Any]) -> str:
+        """Why the definitions in ``records`` cannot belong to this recording ('' if they can)."""
+        for r in records:
+            if isinstance(r, Schema):
+                known = self.schemas.get(r.id)
+                if known is not None and (known.name, known.encoding, known.data) != (r.name, r.encoding, r.data):
+                    return f"schema id {r.id} is defined again as {r.name} (it was {known.name})"
+            elif isinstance(r, Channel):
+                ch = self.channels.get(r.id)
+                if ch is not None and (ch.topic, ch.schema_id, ch.message_encoding, ch.metadata) != (
+                        r.topic, r.schema_id, r.message_encoding, r.metadata):
+                    return f"channel id {r.id} is defined again as {r.topic} (it was {ch.topic})"
+        return ""
+
+
+def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split: bool = False) -> RecoveryReport:
+    """Copy every intact record of the first recording in ``src`` into a new, finished recording ``dst``.
 
     The messages keep their channels, log times and sequence numbers; chunks are
     re-formed. ``src`` is only read; ``dst`` must be another file (new unless
-    ``overwrite``), written atomically (:mod:`crankpress.recording.output`). Raises
+    ``overwrite``), written atomically (:mod:`crankpress.recording.output`). Anything a
+    crash cannot leave (module docstring) is listed in :attr:`RecoveryReport.findings` and
+    never merged in: a repeated message or metadata record is kept once, a further recording
+    is left out, or, with ``split``, written to :func:`split_path` ``(dst, n)``. Raises
     :class:`RecordingError` (naming the file) for a file that is not an MCAP file or not a
     crankpress recording; damage is never an exception, it is reported.
     """
@@ -66,74 +177,183 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> Rec
             f"{src}: no crankpress recording found in it (profile {profile!r}, no '{ROOT_METADATA}' "
             f"metadata and no {PACKAGE} schema in any readable record)"
         )
-    if not any(m.name == ROOT_METADATA for _, m in res.metadata):
+    if not any(m.name == ROOT_METADATA and res.part_at(off) == 0 for off, m in res.metadata):
         raise RecordingError(
             f"{src}: its '{ROOT_METADATA}' metadata record (the recording's description) is damaged or "
             f"missing; the messages cannot be made into a recording without it"
         )
-    counts = dict(messages=0, metadata=0, attachments=0, orphan_messages=0)
-    last_time = 0
-    schema_map: dict[int, int] = {}
-    channel_map: dict[int, int] = {}
+    findings: list[Finding] = []
+    recordings: list[_Recording] = []
+    repeated = 0
 
-    with atomic_output(dst, inputs=(src,), overwrite=overwrite, what="a recording") as tmp, open(tmp, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile=PROFILE, library=f"crankpress recover of {src.name}")
+    with ExitStack() as stack:
 
-        def schema_id(sid: int) -> int | None:
-            if sid == 0:
-                return 0
-            if sid not in schema_map:
-                s = res.schema(sid)
-                if s is None:
-                    return None
-                schema_map[sid] = writer.register_schema(s.name, s.encoding, s.data)
-            return schema_map[sid]
+        def start(offset: int, part: int, why: str) -> _Recording:
+            first_in_part = not recordings or recordings[-1].part != part
+            r = _Recording(FoundRecording(len(recordings) + 1, offset, why), part, first_in_part)
+            recordings.append(r)
+            return r
 
-        def channel_id(ch: Channel | None) -> int | None:
-            if ch is None:
-                return None
-            if ch.id not in channel_map:
-                sid = schema_id(ch.schema_id)
-                if sid is None:
-                    return None
-                channel_map[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
-            return channel_map[ch.id]
+        def writer(r: _Recording) -> Writer | None:
+            """The recording's writer, opened at its first record (None: counted, not written)."""
+            if r.writer is None and (r.found.number == 1 or split) and r.found.has_description:
+                path = split_path(dst, r.found.number)
+                tmp = stack.enter_context(atomic_output(path, inputs=(src,), overwrite=overwrite,
+                                                        what="a recording"))
+                out: BinaryIO = stack.enter_context(open(tmp, "wb"))
+                r.writer = Writer(out, compression=CompressionType.ZSTD)
+                what = "" if r.found.number == 1 else f", recording {r.found.number} in it"
+                r.writer.start(profile=PROFILE, library=f"crankpress recover of {src.name}{what}")
+                r.found.output = path
+            return r.writer
 
-        def message(record: Message) -> None:
-            nonlocal last_time
-            cid = channel_id(res.channel(record.channel_id))
-            if cid is None:
-                counts["orphan_messages"] += 1
+        def schema_of(r: _Recording, sid: int) -> Schema | None:
+            s = r.schemas.get(sid)
+            return s if s is not None or not r.first_in_part else res.schema(sid, r.part)
+
+        def channel_of(r: _Recording, cid: int) -> Channel | None:
+            ch = r.channels.get(cid)
+            return ch if ch is not None or not r.first_in_part else res.channel(cid, r.part)
+
+        def ids(r: _Recording, w: Writer, ch: Channel) -> int | None:
+            """The output's channel id for the source's channel (registered on first use)."""
+            if ch.id not in r.channel_map:
+                sid = ch.schema_id
+                if sid != 0 and sid not in r.schema_map:
+                    s = schema_of(r, sid)
+                    if s is None:
+                        return None
+                    r.schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
+                r.channel_map[ch.id] = w.register_channel(ch.topic, ch.message_encoding,
+                                                          r.schema_map.get(sid, 0), ch.metadata)
+            return r.channel_map[ch.id]
+
+        def classify(r: _Recording, msgs: list[Message]) -> tuple[str, list[bool]]:
+            """('' or why these messages start another recording, which of them are repeats)."""
+            repeat = []
+            for m in msgs:
+                ch = channel_of(r, m.channel_id)
+                topic = ch.topic if ch is not None else f"channel {m.channel_id}"
+                last = r.last_seq.get(topic)
+                if last is not None and m.sequence <= last[0]:
+                    if r.seen.get(topic, {}).get(m.sequence) == _data_key(m):
+                        repeat.append(True)
+                        continue
+                    return (f"the sequence numbers of {topic} go back from {last[0]} to {m.sequence} "
+                            f"(log time {last[1] / 1e9:.3f} -> {m.log_time / 1e9:.3f} s)"), []
+                repeat.append(False)
+            return "", repeat
+
+        def keep(r: _Recording, offset: int, m: Message) -> None:
+            ch = channel_of(r, m.channel_id)
+            topic = ch.topic if ch is not None else f"channel {m.channel_id}"
+            last_t = r.last_time.get(topic)
+            if last_t is not None and m.log_time < last_t:
+                findings.append(Finding(offset, TIME_BACK, (
+                    f"recording {r.found.number}: the log time of {topic} goes back from {last_t / 1e9:.3f} to "
+                    f"{m.log_time / 1e9:.3f} s while its sequence numbers go on ({m.sequence}); kept")))
+            r.last_time[topic] = m.log_time if last_t is None else max(last_t, m.log_time)
+            r.last_seq[topic] = (m.sequence, m.log_time, offset)
+            r.seen.setdefault(topic, {})[m.sequence] = _data_key(m)
+            f = r.found
+            if ch is None or (ch.schema_id != 0 and schema_of(r, ch.schema_id) is None):
+                f.orphan_messages += 1
                 return
-            writer.add_message(cid, record.log_time, record.data, record.publish_time, record.sequence)
-            counts["messages"] += 1
-            last_time = max(last_time, record.log_time)
+            w = writer(r)
+            if w is not None:
+                cid = ids(r, w, ch)
+                assert cid is not None  # its schema is known (checked above)
+                w.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
+            f.messages += 1
+            f.first_time_ns = m.log_time if f.first_time_ns is None else min(f.first_time_ns, m.log_time)
+            f.last_time_ns = max(f.last_time_ns, m.log_time)
+
+        def messages(r: _Recording, offset: int, msgs: list[Message], defs: list[Any], what: str) -> _Recording:
+            """Keep ``msgs`` (found at ``offset``) in ``r``, or in a new recording they start."""
+            nonlocal repeated
+            why = r.conflict(defs)
+            repeat: list[bool] = []
+            if not why:
+                why, repeat = classify(r, msgs)
+            if why:
+                findings.append(Finding(offset, NEW_RECORDING, f"{what}: {why}: another recording starts here"))
+                r = start(offset, r.part, why)  # without a description: its root metadata did not come first
+                repeat = [False] * len(msgs)
+            for d in defs:
+                if isinstance(d, Schema):
+                    r.schemas.setdefault(d.id, d)
+                elif isinstance(d, Channel):
+                    r.channels.setdefault(d.id, d)
+            n_repeat = sum(repeat)
+            if n_repeat:
+                repeated += n_repeat
+                seqs = [m.sequence for m, rep in zip(msgs, repeat) if rep]
+                whole = "all" if n_repeat == len(msgs) else f"{n_repeat} of"
+                findings.append(Finding(offset, REPEATED, (
+                    f"{what}: {whole} its {len(msgs)} messages repeat messages already kept (same channel, "
+                    f"sequence number {min(seqs)}..{max(seqs)}, log time and bytes); kept once")))
+            for m, rep in zip(msgs, repeat):
+                if not rep:
+                    keep(r, offset, m)
+            r.found.chunks += n_repeat < len(msgs)
+            return r
 
         # everything in file order: metadata, attachments, loose messages and chunks
         events: list[tuple[int, str, Any]] = [(off, "metadata", m) for off, m in res.metadata]
         events += [(off, "attachment", a) for off, a in res.attachments]
         events += [(off, "message", m) for off, m in res.loose_messages]
         events += [(c.offset, "chunk", c) for c in res.kept_chunks]
-        for _, kind, item in sorted(events, key=lambda e: e[0]):
+        r = start(0, 0, "")
+        r.found.has_description = True
+        for offset, kind, item in sorted(events, key=lambda e: e[0]):
+            part = res.part_at(offset)
+            if part != r.part:
+                h = res.parts[part].header
+                why = (f"another MCAP file starts at byte {res.parts[part].start} (header: profile "
+                       f"{h.profile!r}, library {h.library!r})" if h else
+                       f"another MCAP file starts at byte {res.parts[part].start} (its header is lost)")
+                findings.append(Finding(res.parts[part].start, ANOTHER_FILE, why))
+                r = start(res.parts[part].start, part, why)
             if kind == "metadata":
-                writer.add_metadata(item.name, dict(item.metadata))
-                counts["metadata"] += 1
+                value = dict(item.metadata)
+                known = r.meta.get(item.name)
+                if known is not None and known[1] == value:
+                    findings.append(Finding(offset, REPEATED, (
+                        f"metadata record '{item.name}' repeats the one at byte {known[0]}; kept once")))
+                    continue
+                if known is not None or (item.name == ROOT_METADATA and r.found.messages + r.found.metadata):
+                    why = (f"a second '{item.name}' metadata record, different from the one at byte {known[0]}"
+                           if known is not None else f"a '{ROOT_METADATA}' metadata record (a recording's "
+                           f"description) after the recording's data")
+                    findings.append(Finding(offset, NEW_RECORDING, f"{why}: another recording starts here"))
+                    r = start(offset, part, why)
+                r.meta[item.name] = (offset, value)
+                if item.name == ROOT_METADATA:
+                    r.found.has_description = True
+                w = writer(r)
+                if w is not None:
+                    w.add_metadata(item.name, value)
+                r.found.metadata += 1
             elif kind == "attachment":
-                writer.add_attachment(item.create_time, item.log_time, item.name, item.media_type, item.data)
-                counts["attachments"] += 1
+                w = writer(r)
+                if w is not None:
+                    w.add_attachment(item.create_time, item.log_time, item.name, item.media_type, item.data)
+                r.found.attachments += 1
             elif kind == "message":
-                message(item)
+                r = messages(r, offset, [item], [], f"message record at byte {offset}")
             else:
-                for record in iter_chunk_records(res, item):
-                    if isinstance(record, Schema):
-                        schema_id(record.id)
-                    elif isinstance(record, Channel):
-                        channel_id(res.channel(record.id))
-                    elif isinstance(record, Message):
-                        message(record)
-        writer.finish()
+                records = list(iter_chunk_records(res, item))
+                msgs = [x for x in records if isinstance(x, Message)]
+                defs = [x for x in records if isinstance(x, (Schema, Channel))]
+                r = messages(r, offset, msgs, defs, f"chunk at bytes {item.offset}-{item.end}")
+        for rec in recordings:
+            if rec.writer is not None:
+                rec.writer.finish()
+    first = recordings[0].found
     return RecoveryReport(
-        bytes_in=res.size, last_time_ns=last_time, was_complete=res.complete and not res.damaged,
-        chunks=list(res.chunks), damage=list(res.damage), **counts,
+        messages=first.messages, metadata=first.metadata, attachments=first.attachments,
+        orphan_messages=first.orphan_messages, last_time_ns=first.last_time_ns,
+        bytes_in=res.size, was_complete=res.complete and not res.damaged and not findings,
+        chunks=list(res.chunks), damage=list(res.damage),
+        recordings=[x.found for x in recordings], findings=findings, repeated_messages=repeated,
     )

@@ -20,6 +20,7 @@ again (the scan keeps no messages, so memory does not grow with the file).
 
 from __future__ import annotations
 
+import bisect
 import mmap
 import struct
 import zlib
@@ -113,33 +114,60 @@ class Damage:
 
 
 @dataclass
+class FilePart:
+    """One MCAP file inside the scanned file: the whole file, or one of several concatenated.
+
+    Ids and the summary's offsets are the part's own (a summary's offsets count from the
+    part's opening magic, ``start``)."""
+
+    index: int  #: 0 for the file's own opening; 1, 2, ... for each further MCAP file found in it
+    start: int  #: byte offset of its opening magic (or of its Header record, when the magic is lost)
+    header: Header | None = None
+    #: schemas and channels defined in the part's intact chunks (first definition wins)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    #: schemas and channels of the part's summary section (used when no intact chunk defines one)
+    summary_schemas: dict[int, Schema] = field(default_factory=dict)
+    summary_channels: dict[int, Channel] = field(default_factory=dict)
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
+    footer: Footer | None = None
+    footer_pos: int = 0  #: byte offset of the footer record
+    complete: bool = False  #: footer and closing magic present and the summary CRC valid
+
+
+@dataclass
 class ScanResult:
-    """What :func:`scan` found. Records are in file order; ids are the source file's."""
+    """What :func:`scan` found. Records are in file order; ids are those of the part (file) holding them."""
 
     path: Path
     size: int
-    header: Header | None = None
     chunks: list[ChunkReport] = field(default_factory=list)
     damage: list[Damage] = field(default_factory=list)
-    #: schemas and channels defined in intact chunks (first definition wins)
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    #: schemas and channels of the summary section (used when no intact chunk defines one)
-    summary_schemas: dict[int, Schema] = field(default_factory=dict)
-    summary_channels: dict[int, Channel] = field(default_factory=dict)
+    #: the MCAP files found in it, in file order: one, unless files were concatenated
+    parts: list[FilePart] = field(default_factory=lambda: [FilePart(0, 0)])
     #: (offset, record) of top-level Metadata, Attachment and Message records
     metadata: list[tuple[int, Metadata]] = field(default_factory=list)
     attachments: list[tuple[int, Attachment]] = field(default_factory=list)
     loose_messages: list[tuple[int, Message]] = field(default_factory=list)
-    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
-    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
-    footer: Footer | None = None
-    complete: bool = False  #: footer and closing magic present and the summary CRC valid
+
+    @property
+    def header(self) -> Header | None:
+        return self.parts[0].header
+
+    @property
+    def complete(self) -> bool:
+        """One MCAP file, with its footer, closing magic and a valid summary CRC."""
+        return len(self.parts) == 1 and self.parts[0].complete
 
     @property
     def damaged(self) -> bool:
-        return bool(self.damage) or any(not c.kept for c in self.chunks) or any(
+        return bool(self.damage) or len(self.parts) > 1 or any(not c.kept for c in self.chunks) or any(
             c.reason for c in self.chunks)
+
+    def part_at(self, offset: int) -> int:
+        """Index of the part (MCAP file) that holds the byte at ``offset``."""
+        return bisect.bisect_right([p.start for p in self.parts], offset) - 1
 
     @property
     def kept_chunks(self) -> list[ChunkReport]:
@@ -152,19 +180,27 @@ class ScanResult:
     def kept_messages(self) -> int:
         return sum(c.messages for c in self.kept_chunks) + len(self.loose_messages)
 
-    def channel(self, channel_id: int) -> Channel | None:
-        return self.channels.get(channel_id) or self.summary_channels.get(channel_id)
+    def channel(self, channel_id: int, part: int = 0) -> Channel | None:
+        p = self.parts[part]
+        return p.channels.get(channel_id) or p.summary_channels.get(channel_id)
 
-    def schema(self, schema_id: int) -> Schema | None:
-        return self.schemas.get(schema_id) or self.summary_schemas.get(schema_id)
+    def schema(self, schema_id: int, part: int = 0) -> Schema | None:
+        p = self.parts[part]
+        return p.schemas.get(schema_id) or p.summary_schemas.get(schema_id)
 
     def summary_line(self) -> str:
         """One line: damaged ranges, dropped chunks and what recover would keep."""
         lost = sum(r.end - r.start for r in self.damage)
-        return (f"{self.path}: damaged: {len(self.damage)} byte range(s), {lost} B, "
+        kept = self.kept_chunks
+        files = ""
+        if len(self.parts) > 1:
+            files = (f"{len(self.parts)} MCAP files one after the other (further ones start at byte(s) "
+                     f"{', '.join(str(p.start) for p in self.parts[1:])}); ")
+            kept = [c for c in kept if self.part_at(c.offset) == 0]
+        return (f"{self.path}: {files}damaged: {len(self.damage)} byte range(s), {lost} B, "
                 f"{len(self.dropped_chunks)} of {len(self.chunks)} chunks unreadable; "
-                f"`crankpress recover` would keep {len(self.kept_chunks)} chunks, "
-                f"{self.kept_messages()} messages")
+                f"`crankpress recover` would keep {len(kept)} chunks, "
+                f"{sum(c.messages for c in kept)} messages" + (" of the first" if files else ""))
 
 
 def _parse(data: bytes, opcode: int, length: int) -> McapRecord:
@@ -282,18 +318,45 @@ def _check_chunk(buf: Buffer, pos: int, size: int) -> tuple[dict[str, Any], list
     return h, _chunk_records(_decompress(buf, h))
 
 
+def _header_at(buf: Buffer, pos: int, size: int) -> Header | None:
+    """The Header record at ``pos`` if one parses there, else None."""
+    if pos + 9 > size or buf[pos] != Opcode.HEADER:
+        return None
+    _, length = _HEAD.unpack_from(buf, pos)
+    if pos + 9 + length > size:
+        return None
+    try:
+        record = _parse(bytes(buf[pos + 9:pos + 9 + length]), Opcode.HEADER, length)
+    except _Bad:
+        return None
+    return record if isinstance(record, Header) else None
+
+
+def _file_start(buf: Buffer, pos: int, stop: int, size: int) -> int:
+    """Offset of the first MCAP magic followed by a Header record in ``(pos, stop)`` (or ``stop``):
+    the start of another MCAP file written after (or into) this one."""
+    p = pos
+    while True:
+        p = buf.find(MCAP_MAGIC, p + 1, stop)
+        if p < 0:
+            return stop
+        if _header_at(buf, p + len(MCAP_MAGIC), size) is not None:
+            return p
+
+
 def _resync(buf: Buffer, pos: int, size: int) -> int:
-    """Offset of the next plausible, valid chunk record after ``pos`` (or ``size``)."""
+    """Offset of the next plausible, valid chunk record after ``pos``, or of the next MCAP
+    file's opening magic if that comes first (or ``size``)."""
     chunk = bytes([Opcode.CHUNK])
     p = pos
     while True:
         p = buf.find(chunk, p + 1)
         if p < 0:
-            return size
+            return _file_start(buf, pos, size, size)
         try:
             _chunk_header(buf, p, size)
             _check_chunk(buf, p, size)
-            return p
+            return _file_start(buf, pos, p, size)
         except _Bad:
             continue
 
@@ -320,18 +383,19 @@ def _open(path: Path) -> mmap.mmap:
         raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
 
 
-def _check_summary(buf: Buffer, res: ScanResult) -> None:
-    """Validate the footer's summary CRC; a mismatch is damage of the summary section."""
-    f = res.footer
+def _check_summary(buf: Buffer, res: ScanResult, part: FilePart) -> None:
+    """Validate the part's summary CRC; a mismatch is damage of its summary section."""
+    f = part.footer
     if f is None or f.summary_start == 0:
         return
-    footer_pos = res.size - len(MCAP_MAGIC) - 29
-    if not (0 < f.summary_start <= footer_pos) or f.summary_crc == 0:
+    footer_pos = part.footer_pos
+    summary_start = part.start + f.summary_start
+    if not (part.start < summary_start <= footer_pos) or f.summary_crc == 0:
         return
-    crc = zlib.crc32(buf[f.summary_start:footer_pos + 9 + 16])
+    crc = zlib.crc32(buf[summary_start:footer_pos + 9 + 16])
     if crc != f.summary_crc:
-        res.complete = False
-        res.damage.append(Damage(f.summary_start, res.size,
+        part.complete = False
+        res.damage.append(Damage(summary_start, footer_pos + 29 + len(MCAP_MAGIC),
                                  f"summary CRC mismatch (stored {f.summary_crc:#010x}, computed {crc:#010x})"))
 
 
@@ -348,13 +412,24 @@ def scan(path: str | Path) -> ScanResult:
     return res
 
 
+def _new_part(res: ScanResult, start: int) -> FilePart:
+    part = FilePart(len(res.parts), start)
+    res.parts.append(part)
+    return part
+
+
 def _walk(buf: Buffer, res: ScanResult) -> None:
     size = res.size
     pos = len(MCAP_MAGIC)
+    part = res.parts[0]
     last_index = None  # message offsets of the kept chunk just before, for its MessageIndexes
     while pos < size:
         if last_index is not None and opcode_at(buf, pos, size) != Opcode.MESSAGE_INDEX:
             last_index = None
+        if buf[pos:pos + len(MCAP_MAGIC)] == MCAP_MAGIC:  # another MCAP file begins (0x89 is no opcode)
+            part = _new_part(res, pos)
+            pos += len(MCAP_MAGIC)
+            continue
         try:
             if pos + 9 > size:
                 raise _Bad(f"record header cut off ({size - pos} B left): truncated")
@@ -377,8 +452,10 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
                 records = _chunk_records(_decompress(buf, h), index)
             except _Bad as exc:
                 res.chunks.append(ChunkReport(kept=False, reason=str(exc), **base))
-                res.damage.append(Damage(pos, end, f"chunk dropped: {exc}"))
-                pos = end
+                # a chunk cut off by another file written after it: go on at that file's start
+                nxt = _file_start(buf, pos, end, size)
+                res.damage.append(Damage(pos, nxt, f"chunk dropped: {exc}"))
+                pos = nxt
                 continue
             msgs = [r for r in records if isinstance(r, Message)]
             note = ""
@@ -390,9 +467,9 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
                     res.damage.append(Damage(pos, pos + 9 + 16, note))
             for r in records:
                 if isinstance(r, Schema):
-                    res.schemas.setdefault(r.id, r)
+                    part.schemas.setdefault(r.id, r)
                 elif isinstance(r, Channel):
-                    res.channels.setdefault(r.id, r)
+                    part.channels.setdefault(r.id, r)
             res.chunks.append(ChunkReport(kept=True, reason=note, messages=len(msgs), **base))
             last_index = index
             pos = end
@@ -401,8 +478,8 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
             if opcode not in _READERS and opcode not in (Opcode.MESSAGE, Opcode.ATTACHMENT):
                 raise _Bad(f"unknown record opcode {opcode:#04x}")
             record = _parse(buf[pos + 9:end], opcode, length)
-            if isinstance(record, Footer) and (end != size - len(MCAP_MAGIC) or buf[end:] != MCAP_MAGIC):
-                raise _Bad("footer not followed by the closing magic at the end of the file")
+            if isinstance(record, Footer) and buf[end:end + len(MCAP_MAGIC)] != MCAP_MAGIC:
+                raise _Bad("footer not followed by the closing magic")
             if isinstance(record, MessageIndex) and last_index is not None and (
                     sorted(record.records) != sorted(last_index.get(record.channel_id, []))):
                 # the chunk itself is intact (its CRC validated); only this index is wrong
@@ -412,18 +489,20 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
                 continue
             if isinstance(record, DataEnd) and record.data_section_crc != 0:
                 crc = 0
-                for at in range(0, pos, 1 << 24):  # in pieces: memory stays bounded
+                for at in range(part.start, pos, 1 << 24):  # in pieces: memory stays bounded
                     crc = zlib.crc32(buf[at:min(at + (1 << 24), pos)], crc)
                 if crc != record.data_section_crc:
-                    res.damage.append(Damage(0, pos, f"data section CRC mismatch (stored "
-                                                     f"{record.data_section_crc:#010x}, computed {crc:#010x})"))
+                    res.damage.append(Damage(part.start, pos, (
+                        f"data section CRC mismatch (stored {record.data_section_crc:#010x}, computed {crc:#010x})")))
         except _Bad as exc:
             nxt = _resync(buf, pos, size)
             res.damage.append(Damage(pos, nxt, str(exc)))
             pos = nxt
             continue
         if isinstance(record, Header):
-            res.header = res.header or record
+            if part.header is not None:  # a second Header whose opening magic is lost: another file
+                part = _new_part(res, pos)
+            part.header = record
         elif isinstance(record, Metadata):
             res.metadata.append((pos, record))
         elif isinstance(record, Attachment):
@@ -431,31 +510,34 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
         elif isinstance(record, Message):
             res.loose_messages.append((pos, record))
         elif isinstance(record, Schema):
-            res.summary_schemas.setdefault(record.id, record)
+            part.summary_schemas.setdefault(record.id, record)
         elif isinstance(record, Channel):
-            res.summary_channels.setdefault(record.id, record)
+            part.summary_channels.setdefault(record.id, record)
         elif isinstance(record, ChunkIndex):
-            res.chunk_indexes.append(record)
+            part.chunk_indexes.append(record)
         elif isinstance(record, MetadataIndex):
-            res.metadata_indexes.append(record)
+            part.metadata_indexes.append(record)
         elif isinstance(record, Footer):
-            res.footer = record
-            res.complete = True
-            pos = size
-            break
+            part.footer, part.footer_pos, part.complete = record, pos, True
+            pos = end + len(MCAP_MAGIC)  # past the closing magic: the end, or another file
+            continue
         pos = end
-    if res.footer is None and not (res.damage and res.damage[-1].end == size):
+    last = res.parts[-1]
+    if last.footer is None and not (res.damage and res.damage[-1].end == size):
         res.damage.append(Damage(size, size, f"the file ends at byte {size} without a footer: cut off"))
-    _check_summary(buf, res)
-    _check_indexed_chunks(res)
-    _indexed_metadata(buf, res)
+    for part in res.parts:
+        _check_summary(buf, res, part)
+        _check_indexed_chunks(res, part)
+        _indexed_metadata(buf, res, part)
+    res.chunks.sort(key=lambda c: c.offset)
+    res.metadata.sort(key=lambda m: m[0])
 
 
-def _indexed_metadata(buf: Buffer, res: ScanResult) -> None:
+def _indexed_metadata(buf: Buffer, res: ScanResult, part: FilePart) -> None:
     """Metadata records lost to damage in the walk but listed by an intact summary."""
     found = {off for off, _ in res.metadata}
-    for mi in res.metadata_indexes:
-        off = mi.offset
+    for mi in part.metadata_indexes:
+        off = part.start + mi.offset
         if off in found or not any(d.start <= off < d.end for d in res.damage):
             continue
         if off + 9 > res.size or off + mi.length > res.size:
@@ -469,24 +551,23 @@ def _indexed_metadata(buf: Buffer, res: ScanResult) -> None:
             continue
         if isinstance(record, Metadata) and record.name == mi.name:  # a METADATA opcode's record
             res.metadata.append((off, record))
-    res.metadata.sort(key=lambda m: m[0])
 
 
-def _check_indexed_chunks(res: ScanResult) -> None:
-    """Chunks the summary lists that the scan did not find as chunks are reported dropped."""
+def _check_indexed_chunks(res: ScanResult, part: FilePart) -> None:
+    """Chunks the part's summary lists that the scan did not find as chunks are reported dropped."""
     found = {c.offset for c in res.chunks}
-    for ci in res.chunk_indexes:
-        if ci.chunk_start_offset in found:
+    for ci in part.chunk_indexes:
+        offset = part.start + ci.chunk_start_offset
+        if offset in found:
             continue
-        hit = next((d for d in res.damage if d.start <= ci.chunk_start_offset < d.end), None)
+        hit = next((d for d in res.damage if d.start <= offset < d.end), None)
         if hit is None:
             continue
         res.chunks.append(ChunkReport(
-            offset=ci.chunk_start_offset, end=ci.chunk_start_offset + ci.chunk_length, kept=False,
+            offset=offset, end=offset + ci.chunk_length, kept=False,
             reason=f"in a damaged range ({hit.reason})", compression=ci.compression,
             message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
             uncompressed_size=ci.uncompressed_size))
-    res.chunks.sort(key=lambda c: c.offset)
 
 
 def iter_chunk_records(res: ScanResult, chunk: ChunkReport) -> Iterator[McapRecord]:
