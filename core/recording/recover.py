@@ -317,12 +317,15 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
             if kind == "metadata":
                 value = dict(item.metadata)
                 known = r.meta.get(item.name)
-                if known is not None and known[1] == value:
+                # a recorder writes its root record once, first: another one starts a recording, even
+                # when equal (it names only the format and the sections); another section equal to the
+                # one kept is a repeated record
+                if known is not None and known[1] == value and item.name != ROOT_METADATA:
                     findings.append(Finding(offset, REPEATED, (
                         f"metadata record '{item.name}' repeats the one at byte {known[0]}; kept once")))
                     continue
                 if known is not None or (item.name == ROOT_METADATA and r.found.messages + r.found.metadata):
-                    why = (f"a second '{item.name}' metadata record, different from the one at byte {known[0]}"
+                    why = (f"a second '{item.name}' metadata record (the first at byte {known[0]})"
                            if known is not None else f"a '{ROOT_METADATA}' metadata record (a recording's "
                            f"description) after the recording's data")
                     findings.append(Finding(offset, NEW_RECORDING, f"{why}: another recording starts here"))

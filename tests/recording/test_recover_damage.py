@@ -86,6 +86,7 @@ def check_recovered(orig_chunks, bad, fixed, *, untouched):
         if untouched(span):
             assert msgs <= got, f"chunk {span} was not touched by the damage but was not kept"
     assert report.messages == len(got)
+    assert not report.findings, "damage alone taken for a second recording or repeated data"
     rec = open_recording(fixed)  # a finished recording again
     assert rec.complete
     return report, got

@@ -1,0 +1,186 @@
+"""`recover` on a file that holds more than one crashed recording leaves: files concatenated,
+another recording after a cut one, repeated chunks, another recording's data spliced in.
+
+Every case compares, message by message, (topic, sequence, log_time, publish_time, bytes) of
+the output with the original recordings, read with mcap's own reader: the first recording
+comes out whole and exactly once, nothing of another recording is merged into it, recover
+exits 1 naming what it found, and ``--split`` writes each further recording to its own file.
+"""
+
+import pytest
+from mcap.reader import make_reader
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.recording.reader import open_recording
+from crankpress.recording.recover import ANOTHER_FILE, NEW_RECORDING, REPEATED, recover, split_path
+from crankpress.recording.scan import scan
+
+
+def _record(path, **options):
+    with SimTestBed.from_options(**options) as src:
+        record(src, path, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A fired run at 1500 rpm (4 chunks), a coast-down and a motored run at 1800 rpm."""
+    d = tmp_path_factory.mktemp("runs")
+    return {
+        "fired": _record(d / "fired.mcap", rpm=1500.0, load=20.0, cycles=40, seed=5),
+        "coast": _record(d / "coast.mcap", coast_down=True, cycles=10, seed=1),
+        "motored": _record(d / "motored.mcap", rpm=1800.0, motored=True, cycles=20, seed=2),
+    }
+
+
+def messages(path):
+    """Every message in file order: (topic, sequence, log_time, publish_time, bytes)."""
+    with open(path, "rb") as f:
+        return [(ch.topic, m.sequence, m.log_time, m.publish_time, bytes(m.data))
+                for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def by_topic(msgs):
+    return sorted(msgs)
+
+
+def test_concatenated_copies_keep_one(runs, tmp_path, capsys):
+    fired = runs["fired"]
+    data = fired.read_bytes()
+    joined = tmp_path / "joined.mcap"
+    joined.write_bytes(data + data)
+    assert main(["info", str(joined)]) == 2
+    assert f"another MCAP file starts at byte {len(data)}" in capsys.readouterr().out
+    out = tmp_path / "fixed.mcap"
+    assert main(["recover", str(joined), "-o", str(out)]) == 1
+    cap = capsys.readouterr()
+    original = messages(fired)
+    assert by_topic(messages(out)) == by_topic(original)
+    assert f"kept {len(original)} messages" in cap.out
+    assert f"found at byte {len(data)}: another MCAP file starts at byte {len(data)}" in cap.out
+    assert "run again with --split" in cap.err and cap.err.count("\n") == 1
+    assert open_recording(out).metadata == open_recording(fired).metadata
+    assert main(["info", str(out)]) == 0
+    assert not split_path(out, 2).exists()
+
+
+def test_recording_followed_by_a_coast_down_split(runs, tmp_path, capsys):
+    fired, coast = runs["fired"], runs["coast"]
+    joined = tmp_path / "joined.mcap"
+    joined.write_bytes(fired.read_bytes() + coast.read_bytes())
+    out = tmp_path / "fixed.mcap"
+    report = recover(joined, out)
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    assert report.messages == len(messages(fired))
+    assert [f.kind for f in report.findings] == [ANOTHER_FILE]
+    assert report.findings[0].offset == fired.stat().st_size
+    assert open_recording(out).metadata["test_point"] == open_recording(fired).metadata["test_point"]
+    assert [r.messages for r in report.recordings] == [len(messages(fired)), len(messages(coast))]
+    assert [r.output for r in report.recordings] == [out, None]
+
+    assert main(["recover", str(joined), "-o", str(out), "--split", "--overwrite"]) == 0
+    second = tmp_path / "fixed.2.mcap"
+    assert f"wrote {second}" in capsys.readouterr().out
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    assert by_topic(messages(second)) == by_topic(messages(coast))
+    assert open_recording(second).metadata == open_recording(coast).metadata
+    assert main(["info", str(second)]) == 0
+
+
+def test_cut_recording_followed_by_another(runs, tmp_path):
+    """A .partial cut inside its third chunk with a complete recording written after it."""
+    fired, motored = runs["fired"], runs["motored"]
+    res = scan(fired)
+    cut_at = (res.chunks[2].offset + res.chunks[2].end) // 2
+    joined = tmp_path / "joined.mcap"
+    joined.write_bytes(fired.read_bytes()[:cut_at] + motored.read_bytes())
+    alone = tmp_path / "alone.mcap"
+    alone.write_bytes(fired.read_bytes()[:cut_at])
+    recover(alone, tmp_path / "alone_fixed.mcap")  # what the cut recording holds by itself
+    out = tmp_path / "fixed.mcap"
+    recover(joined, out)
+    assert messages(out) == messages(tmp_path / "alone_fixed.mcap")
+    report = recover(joined, out, split=True, overwrite=True)
+    assert [f.kind for f in report.findings] == [ANOTHER_FILE]
+    assert report.findings[0].offset == cut_at
+    assert messages(out) == messages(tmp_path / "alone_fixed.mcap")
+    assert len(messages(out)) == sum(c.messages for c in res.chunks[:2])
+    assert by_topic(messages(split_path(out, 2))) == by_topic(messages(motored))
+
+
+@pytest.mark.parametrize("where", ["after_itself", "at_the_end"])
+def test_repeated_chunk_is_kept_once(runs, tmp_path, capsys, where):
+    fired = runs["fired"]
+    data = fired.read_bytes()
+    res = scan(fired)
+    assert len(res.chunks) == 4
+    copy = res.chunks[1]
+    at = copy.end if where == "after_itself" else res.chunks[-1].end
+    bad = tmp_path / "dup.mcap"
+    bad.write_bytes(data[:at] + data[copy.offset:copy.end] + data[at:])
+    out = tmp_path / "fixed.mcap"
+    assert main(["recover", str(bad), "-o", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert f"found at byte {at}: chunk at bytes {at}-{at + copy.end - copy.offset}: all its {copy.messages} " \
+           "messages repeat messages already kept" in cap.out
+    assert messages(out) == messages(fired)  # every message once, in the original order
+    assert "repeated copies were left out" in cap.err
+    report = recover(bad, out, overwrite=True, split=True)
+    assert [f.kind for f in report.findings] == [REPEATED]
+    assert report.repeated_messages == copy.messages and len(report.recordings) == 1
+    assert main(["recover", str(bad), "-o", str(out), "--split", "--overwrite"]) == 0
+    assert not split_path(out, 2).exists()
+
+
+def test_headerless_splice_of_another_recording(runs, tmp_path):
+    """Another recording's records (its header lost) after a cut one: its description starts it."""
+    fired, motored = runs["fired"], runs["motored"]
+    res, other = scan(fired), scan(motored)
+    body = motored.read_bytes()[other.metadata[0][0]:]  # from its first metadata record on
+    bad = tmp_path / "splice.mcap"
+    bad.write_bytes(fired.read_bytes()[:res.chunks[-1].end] + body)
+    out = tmp_path / "fixed.mcap"
+    recover(bad, out)
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    report = recover(bad, out, split=True, overwrite=True)
+    assert report.findings[0].kind == NEW_RECORDING
+    assert report.findings[0].offset == res.chunks[-1].end
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    assert by_topic(messages(split_path(out, 2))) == by_topic(messages(motored))
+    assert open_recording(split_path(out, 2)).metadata["test_point"] == open_recording(motored).metadata["test_point"]
+
+
+def test_chunks_of_another_recording_without_metadata(runs, tmp_path, capsys):
+    """Only the chunks of another recording: its sequence numbers start again at 0; it cannot be
+    written (no description), the first recording comes out whole, and even --split exits 1."""
+    fired, motored = runs["fired"], runs["motored"]
+    res, other = scan(fired), scan(motored)
+    body = motored.read_bytes()[other.chunks[0].offset:other.chunks[-1].end]
+    bad = tmp_path / "splice.mcap"
+    bad.write_bytes(fired.read_bytes()[:res.chunks[-1].end] + body)
+    out = tmp_path / "fixed.mcap"
+    recover(bad, out)
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    assert main(["recover", str(bad), "-o", str(out), "--split", "--overwrite"]) == 1
+    cap = capsys.readouterr()
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    assert f"found at byte {res.chunks[-1].end}: chunk at bytes" in cap.out
+    assert "another recording starts here" in cap.out
+    assert "recording 2 from byte" in cap.out and "not written: its description" in cap.out
+    assert "could not be written" in cap.err
+    assert not split_path(out, 2).exists()
+
+
+def test_cut_recording_alone_is_not_flagged(runs, tmp_path, capsys):
+    """The normal case: a recording cut at a chunk boundary and inside a chunk recovers as before, exit 0."""
+    fired = runs["fired"]
+    res = scan(fired)
+    for cut_at in (res.chunks[2].end, res.chunks[3].offset + 100):
+        cut = tmp_path / "run.mcap.partial"
+        cut.write_bytes(fired.read_bytes()[:cut_at])
+        out = tmp_path / "fixed.mcap"
+        assert main(["recover", str(cut), "-o", str(out), "--overwrite"]) == 0
+        assert "found at" not in capsys.readouterr().out
+        assert messages(out) == messages(fired)[:sum(c.messages for c in res.chunks[:3])]
