@@ -10,7 +10,10 @@ MCAP file after (or inside) the first (``cat a.mcap b.mcap``), a second recordin
 description or a changed metadata section, a schema or channel id defined again
 differently, messages whose per-channel sequence number goes back (the recorder numbers
 every channel 0, 1, 2, ...), and messages or metadata records repeated with the same
-sequence number, log time and bytes. Each new recording found starts a
+sequence number, log time and bytes. Log time alone is not a sign: a topic may hold its
+messages in another order than time (a processed recording writes its cycle metrics
+cylinder by cylinder), so only a sequence number that goes back counts, and the log times
+on both sides are reported with it. Each new recording found starts a
 :class:`FoundRecording`; the first one is written to ``dst`` with each of its messages
 exactly once, and with ``split`` every further one to its own file (:func:`split_path`).
 """
@@ -36,7 +39,6 @@ from .schema import PACKAGE
 ANOTHER_FILE = "another file"  #: an MCAP magic and Header after the first: files concatenated
 NEW_RECORDING = "new recording"  #: metadata, schemas, channels or sequence numbers start again
 REPEATED = "repeated"  #: messages or metadata records already kept, found again
-TIME_BACK = "time back"  #: log time goes back while the sequence numbers go on (kept; a note)
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class Finding:
     """Something in the source that a crash cannot leave, where it is and what recover did with it."""
 
     offset: int  #: byte offset in the source (of the record, chunk or opening magic)
-    kind: str  #: ANOTHER_FILE, NEW_RECORDING, REPEATED or TIME_BACK
+    kind: str  #: ANOTHER_FILE, NEW_RECORDING or REPEATED
     text: str  #: one line, without the offset
 
     def __str__(self) -> str:
@@ -96,8 +98,8 @@ class RecoveryReport:
 
     @property
     def not_one_recording(self) -> bool:
-        """The source holds more than what one crashed recording leaves (``findings`` other than notes)."""
-        return any(f.kind != TIME_BACK for f in self.findings)
+        """The source holds more than what one crashed recording leaves (any ``findings``)."""
+        return bool(self.findings)
 
     @property
     def unwritten(self) -> list[FoundRecording]:
@@ -136,7 +138,6 @@ class _Recording:
         self.meta: dict[str, tuple[int, dict[str, str]]] = {}  # name -> (offset, value)
         self.last_seq: dict[str, tuple[int, int, int]] = {}  # topic -> (sequence, log_time, offset)
         self.seen: dict[str, dict[int, tuple[int, int]]] = {}  # topic -> sequence -> (log_time, crc)
-        self.last_time: dict[str, int] = {}
         self.writer: Writer | None = None
         self.schema_map: dict[int, int] = {}
         self.channel_map: dict[int, int] = {}
@@ -247,12 +248,6 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
         def keep(r: _Recording, offset: int, m: Message) -> None:
             ch = channel_of(r, m.channel_id)
             topic = ch.topic if ch is not None else f"channel {m.channel_id}"
-            last_t = r.last_time.get(topic)
-            if last_t is not None and m.log_time < last_t:
-                findings.append(Finding(offset, TIME_BACK, (
-                    f"recording {r.found.number}: the log time of {topic} goes back from {last_t / 1e9:.3f} to "
-                    f"{m.log_time / 1e9:.3f} s while its sequence numbers go on ({m.sequence}); kept")))
-            r.last_time[topic] = m.log_time if last_t is None else max(last_t, m.log_time)
             r.last_seq[topic] = (m.sequence, m.log_time, offset)
             r.seen.setdefault(topic, {})[m.sequence] = _data_key(m)
             f = r.found

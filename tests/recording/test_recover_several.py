@@ -184,3 +184,20 @@ def test_cut_recording_alone_is_not_flagged(runs, tmp_path, capsys):
         assert main(["recover", str(cut), "-o", str(out), "--overwrite"]) == 0
         assert "found at" not in capsys.readouterr().out
         assert messages(out) == messages(fired)[:sum(c.messages for c in res.chunks[:3])]
+
+
+@pytest.mark.slow
+def test_good_recordings_give_no_finding(runs, tmp_path):
+    """Finished recordings of other kinds come out equal and unflagged: a processed one (its
+    cycle metrics are not in log-time order), a tooth-wheel one, a coast-down, a motored run."""
+    processed, teeth = tmp_path / "processed.mcap", tmp_path / "teeth.mcap"
+    assert main(["process", str(runs["fired"]), "-o", str(processed)]) == 0
+    assert main(["record", "--source", "sim-teeth", "--cycles", "10", "-o", str(teeth)]) == 0
+    times = [m[2] for m in messages(processed) if m[0] == "/derived/cycles"]
+    assert times != sorted(times)  # the case a log-time rule would take for a second recording
+    for path in (processed, teeth, runs["coast"], runs["motored"]):
+        out = tmp_path / f"{path.stem}_fixed.mcap"
+        report = recover(path, out)
+        assert not report.findings and report.was_complete and len(report.recordings) == 1, path
+        assert by_topic(messages(out)) == by_topic(messages(path))
+        assert main(["recover", str(path), "-o", str(out), "--overwrite"]) == 0
