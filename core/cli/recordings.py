@@ -273,8 +273,10 @@ def run_recover(args: argparse.Namespace) -> int:
     if not report.not_one_recording:
         return 0
     if not args.split:
-        what = (f"{len(report.recordings) - 1} further recording(s) were left out; to write each to its own "
-                f"file ({split_path(args.output, 2).name}, ...), run again with --split" if several else
+        n = len(report.recordings) - 1
+        left = "1 further recording was" if n == 1 else f"{n} further recordings were"
+        what = (f"{left} left out; to write each to its own file ({split_path(args.output, 2).name}, ...), "
+                "run again with --split" if several else
                 "the repeated copies were left out; run again with --split to accept that")
         print(f"{args.file}: not one recording: {args.output} holds the first one, each message once; {what}",
               file=sys.stderr)

@@ -229,22 +229,6 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
                                                           r.schema_map.get(sid, 0), ch.metadata)
             return r.channel_map[ch.id]
 
-        def classify(r: _Recording, msgs: list[Message]) -> tuple[str, list[bool]]:
-            """('' or why these messages start another recording, which of them are repeats)."""
-            repeat = []
-            for m in msgs:
-                ch = channel_of(r, m.channel_id)
-                topic = ch.topic if ch is not None else f"channel {m.channel_id}"
-                last = r.last_seq.get(topic)
-                if last is not None and m.sequence <= last[0]:
-                    if r.seen.get(topic, {}).get(m.sequence) == _data_key(m):
-                        repeat.append(True)
-                        continue
-                    return (f"the sequence numbers of {topic} go back from {last[0]} to {m.sequence} "
-                            f"(log time {last[1] / 1e9:.3f} -> {m.log_time / 1e9:.3f} s)"), []
-                repeat.append(False)
-            return "", repeat
-
         def keep(r: _Recording, offset: int, m: Message) -> None:
             ch = channel_of(r, m.channel_id)
             topic = ch.topic if ch is not None else f"channel {m.channel_id}"
@@ -263,34 +247,47 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
             f.first_time_ns = m.log_time if f.first_time_ns is None else min(f.first_time_ns, m.log_time)
             f.last_time_ns = max(f.last_time_ns, m.log_time)
 
-        def messages(r: _Recording, offset: int, msgs: list[Message], defs: list[Any], what: str) -> _Recording:
-            """Keep ``msgs`` (found at ``offset``) in ``r``, or in a new recording they start."""
-            nonlocal repeated
-            why = r.conflict(defs)
-            repeat: list[bool] = []
-            if not why:
-                why, repeat = classify(r, msgs)
-            if why:
-                findings.append(Finding(offset, NEW_RECORDING, f"{what}: {why}: another recording starts here"))
-                r = start(offset, r.part, why)  # without a description: its root metadata did not come first
-                repeat = [False] * len(msgs)
+        def define(r: _Recording, defs: list[Any]) -> None:
             for d in defs:
                 if isinstance(d, Schema):
                     r.schemas.setdefault(d.id, d)
                 elif isinstance(d, Channel):
                     r.channels.setdefault(d.id, d)
-            n_repeat = sum(repeat)
-            if n_repeat:
-                repeated += n_repeat
-                seqs = [m.sequence for m, rep in zip(msgs, repeat) if rep]
-                whole = "all" if n_repeat == len(msgs) else f"{n_repeat} of"
+
+        def messages(r: _Recording, offset: int, msgs: list[Message], defs: list[Any], what: str) -> _Recording:
+            """Keep ``msgs`` (found at ``offset``, with the definitions ``defs``) in ``r``, or in the
+            recording that starts with the first of them whose sequence number goes back."""
+            nonlocal repeated
+            why = r.conflict(defs)
+            if why:
+                findings.append(Finding(offset, NEW_RECORDING, f"{what}: {why}: another recording starts here"))
+                r = start(offset, r.part, why)  # without a description: its root metadata did not come first
+            define(r, defs)
+            repeats: list[int] = []
+            given: set[int] = set()
+            for m in msgs:
+                ch = channel_of(r, m.channel_id)
+                topic = ch.topic if ch is not None else f"channel {m.channel_id}"
+                last = r.last_seq.get(topic)
+                if last is not None and m.sequence <= last[0]:
+                    if r.seen.get(topic, {}).get(m.sequence) == _data_key(m):
+                        repeats.append(m.sequence)
+                        continue
+                    why = (f"the sequence numbers of {topic} go back from {last[0]} to {m.sequence} "
+                           f"(log time {last[1] / 1e9:.3f} -> {m.log_time / 1e9:.3f} s)")
+                    findings.append(Finding(offset, NEW_RECORDING, f"{what}: {why}: another recording starts here"))
+                    r = start(offset, r.part, why)
+                    define(r, defs)
+                keep(r, offset, m)
+                given.add(r.found.number)
+            for x in recordings:
+                x.found.chunks += x.found.number in given
+            if repeats:
+                repeated += len(repeats)
+                whole = "all" if len(repeats) == len(msgs) else f"{len(repeats)} of"
                 findings.append(Finding(offset, REPEATED, (
                     f"{what}: {whole} its {len(msgs)} messages repeat messages already kept (same channel, "
-                    f"sequence number {min(seqs)}..{max(seqs)}, log time and bytes); kept once")))
-            for m, rep in zip(msgs, repeat):
-                if not rep:
-                    keep(r, offset, m)
-            r.found.chunks += n_repeat < len(msgs)
+                    f"sequence number {min(repeats)}..{max(repeats)}, log time and bytes); kept once")))
             return r
 
         # everything in file order: metadata, attachments, loose messages and chunks

@@ -7,6 +7,10 @@ comes out whole and exactly once, nothing of another recording is merged into it
 exits 1 naming what it found, and ``--split`` writes each further recording to its own file.
 """
 
+import re
+from pathlib import Path
+
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -46,7 +50,7 @@ def by_topic(msgs):
     return sorted(msgs)
 
 
-def test_concatenated_copies_keep_one(runs, tmp_path, capsys):
+def test_concatenated_copies_keep_one(runs, tmp_path, capsys, monkeypatch):
     fired = runs["fired"]
     data = fired.read_bytes()
     joined = tmp_path / "joined.mcap"
@@ -54,8 +58,15 @@ def test_concatenated_copies_keep_one(runs, tmp_path, capsys):
     assert main(["info", str(joined)]) == 2
     assert f"another MCAP file starts at byte {len(data)}" in capsys.readouterr().out
     out = tmp_path / "fixed.mcap"
-    assert main(["recover", str(joined), "-o", str(out)]) == 1
+    monkeypatch.chdir(tmp_path)
+    assert main(["recover", "joined.mcap", "-o", "fixed.mcap"]) == 1
     cap = capsys.readouterr()
+    # the example of docs/recording-format.md is this run (the library's version aside)
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "recording-format.md").read_text()
+    example = doc.split("```\njoined.mcap holds")[1].split("```")[0]
+    assert re.sub(r"library '.*?'", "", "joined.mcap holds" + example) == re.sub(r"library '.*?'", "", cap.out)
+    assert cap.err.startswith("joined.mcap: not one recording: ")
+    assert cap.err.split(": ", 2)[2].strip() in " ".join(doc.replace("`", "").split())
     original = messages(fired)
     assert by_topic(messages(out)) == by_topic(original)
     assert f"kept {len(original)} messages" in cap.out
@@ -201,3 +212,22 @@ def test_good_recordings_give_no_finding(runs, tmp_path):
         assert not report.findings and report.was_complete and len(report.recordings) == 1, path
         assert by_topic(messages(out)) == by_topic(messages(path))
         assert main(["recover", str(path), "-o", str(out), "--overwrite"]) == 0
+
+
+@pytest.mark.slow
+def test_cut_at_any_byte_then_another_recording(runs, tmp_path):
+    """A recording cut at 12 seeded bytes, a coast-down written after it: the first output is what
+    the cut file alone recovers to, the second the whole coast-down, whatever the cut hit."""
+    fired, coast = runs["fired"].read_bytes(), runs["coast"]
+    rng = np.random.default_rng(24)
+    for i, cut_at in enumerate(sorted(int(x) for x in rng.integers(2000, len(fired), 12))):
+        alone, joined = tmp_path / f"alone{i}.mcap", tmp_path / f"joined{i}.mcap"
+        alone.write_bytes(fired[:cut_at])
+        joined.write_bytes(fired[:cut_at] + coast.read_bytes())
+        want = recover(alone, tmp_path / f"alone{i}_fixed.mcap")
+        assert not want.findings, cut_at
+        out = tmp_path / f"fixed{i}.mcap"
+        report = recover(joined, out, split=True)
+        assert [f.kind for f in report.findings] == [ANOTHER_FILE] and report.findings[0].offset == cut_at
+        assert messages(out) == messages(tmp_path / f"alone{i}_fixed.mcap"), cut_at
+        assert by_topic(messages(split_path(out, 2))) == by_topic(messages(coast)), cut_at
