@@ -92,6 +92,7 @@ def run_info(args: argparse.Namespace) -> int:
             if args.json:
                 print(json.dumps({
                     "file": str(args.file), "damaged": True,
+                    "mcap_files_at": [part.start for part in res.parts],
                     "damage": [{"start": d.start, "end": d.end, "reason": d.reason} for d in res.damage],
                     "chunks": [{"offset": c.offset, "end": c.end, "kept": c.kept, "reason": c.reason,
                                 "messages": c.messages} for c in res.chunks],
@@ -233,7 +234,8 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
     add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
     add_write_options(p, "new output file (the first recording found)", required=True, quiet=False)
     p.add_argument("--split", action="store_true",
-                   help="write each further recording found in the file to OUTPUT.2.mcap, OUTPUT.3.mcap, ...")
+                   help="write each further recording found in the file beside OUTPUT, numbered before its "
+                        "suffix (-o fixed.mcap: fixed.2.mcap, fixed.3.mcap, ...)")
 
 
 def run_recover(args: argparse.Namespace) -> int:

@@ -13,6 +13,13 @@ too (the footer's ``summary_crc``) but never needed: schemas and channels come f
 intact chunk (or, failing that, from the summary), metadata and attachments from the
 data section (or the summary's indexes).
 
+Another MCAP file written after (or into) the first one is found where its opening magic
+and Header record stand: at a record boundary (0x89, the magic's first byte, is no
+opcode), inside a damaged range, or inside a chunk it cut off (the scan goes on at its
+magic rather than after the chunk), or as a second Header record whose magic is lost. The
+scan then goes on in that file's :class:`FilePart`: its ids, and its summary's offsets
+(counted from its own opening), are its own.
+
 The result, :class:`ScanResult`, says per chunk what was kept and what was dropped and
 why, and which byte ranges are damaged. :func:`iter_chunk_records` reads a kept chunk
 again (the scan keeps no messages, so memory does not grow with the file).

@@ -7,6 +7,7 @@ comes out whole and exactly once, nothing of another recording is merged into it
 exits 1 naming what it found, and ``--split`` writes each further recording to its own file.
 """
 
+import json
 import re
 from pathlib import Path
 
@@ -231,3 +232,19 @@ def test_cut_at_any_byte_then_another_recording(runs, tmp_path):
         assert [f.kind for f in report.findings] == [ANOTHER_FILE] and report.findings[0].offset == cut_at
         assert messages(out) == messages(tmp_path / f"alone{i}_fixed.mcap"), cut_at
         assert by_topic(messages(split_path(out, 2))) == by_topic(messages(coast)), cut_at
+
+
+def test_split_refuses_an_existing_numbered_output(runs, tmp_path, capsys):
+    """--split protects every file it writes: an existing NAME.2.mcap is refused, and then
+    nothing is written, not even the first recording."""
+    fired, coast = runs["fired"], runs["coast"]
+    joined = tmp_path / "joined.mcap"
+    joined.write_bytes(fired.read_bytes() + coast.read_bytes())
+    assert main(["info", "--json", str(joined)]) == 2
+    assert json.loads(capsys.readouterr().out)["mcap_files_at"] == [0, fired.stat().st_size]
+    out = tmp_path / "fixed.mcap"
+    split_path(out, 2).write_bytes(b"keep me")
+    assert main(["recover", str(joined), "-o", str(out), "--split"]) == 2
+    assert "fixed.2.mcap exists" in capsys.readouterr().err
+    assert not out.exists() and split_path(out, 2).read_bytes() == b"keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.2.mcap", "joined.mcap"]
