@@ -157,6 +157,51 @@ class _Recording:
         return ""
 
 
+def _chunk_bytes(res: ScanResult, chunk: ChunkReport) -> bytes:
+    with open(res.path, "rb") as f:
+        f.seek(chunk.offset)
+        return f.read(chunk.end - chunk.offset)
+
+
+def _copies(res: ScanResult) -> dict[int, int]:
+    """Offset of each kept chunk that is a byte-for-byte copy of another -> offset of the copy kept.
+
+    Of the copies, the one kept is the first whose sequence numbers continue those of the
+    kept chunk before it (the recorder numbers each channel 0, 1, 2, ...: a chunk in its place
+    starts every channel it shares with its predecessor at that one's last number + 1, and a
+    chunk with none before it starts at 0), else the first in the file. So a chunk copied to
+    before its own place is kept in its place, and the recording stays in order."""
+    chunks = res.kept_chunks
+    index = {c.offset: i for i, c in enumerate(chunks)}
+    groups: dict[tuple, list[ChunkReport]] = {}
+    for c in chunks:
+        key = (res.part_at(c.offset), c.crc, c.uncompressed_size, c.end - c.offset, c.sequences)
+        groups.setdefault(key, []).append(c)
+    skip: dict[int, int] = {}
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        first = _chunk_bytes(res, members[0])
+        same = [members[0]] + [c for c in members[1:] if _chunk_bytes(res, c) == first]
+        if len(same) < 2:
+            continue
+        others = {c.offset for c in same}
+
+        def fits(c: ChunkReport, others: set[int] = others) -> bool:
+            i = index[c.offset] - 1
+            while i >= 0 and chunks[i].offset in others:
+                i -= 1
+            if i < 0 or res.part_at(chunks[i].offset) != res.part_at(c.offset):
+                return all(lo == 0 for _, lo, _ in c.sequences)
+            last = {ch: hi for ch, _, hi in chunks[i].sequences}
+            shared = [(ch, lo) for ch, lo, _ in c.sequences if ch in last]
+            return bool(shared) and all(lo == last[ch] + 1 for ch, lo in shared)
+
+        keep = next((c for c in same if fits(c)), same[0])
+        skip.update({c.offset: keep.offset for c in same if c is not keep})
+    return skip
+
+
 def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split: bool = False) -> RecoveryReport:
     """Copy every intact record of the first recording in ``src`` into a new, finished recording ``dst``.
 
@@ -295,6 +340,7 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
         events += [(off, "attachment", a) for off, a in res.attachments]
         events += [(off, "message", m) for off, m in res.loose_messages]
         events += [(c.offset, "chunk", c) for c in res.kept_chunks]
+        copies = _copies(res)
         r = start(0, 0, "")
         r.found.has_description = True
         for offset, kind, item in sorted(events, key=lambda e: e[0]):
@@ -336,6 +382,11 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
                 r.found.attachments += 1
             elif kind == "message":
                 r = messages(r, offset, [item], [], f"message record at byte {offset}")
+            elif item.offset in copies:
+                findings.append(Finding(offset, REPEATED, (
+                    f"chunk at bytes {item.offset}-{item.end} is a copy of the chunk at byte {copies[item.offset]} "
+                    f"(the same bytes, {item.messages} messages); kept once, at byte {copies[item.offset]}")))
+                repeated += item.messages
             else:
                 records = list(iter_chunk_records(res, item))
                 msgs = [x for x in records if isinstance(x, Message)]

@@ -106,6 +106,9 @@ class ChunkReport:
     message_end_time: int = 0
     compression: str = ""
     uncompressed_size: int = 0
+    crc: int = 0  #: its uncompressed CRC32 as stored (validated when kept)
+    #: (channel id, first, last sequence number) of each channel with messages in a kept chunk
+    sequences: tuple[tuple[int, int, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -477,7 +480,13 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
                     part.schemas.setdefault(r.id, r)
                 elif isinstance(r, Channel):
                     part.channels.setdefault(r.id, r)
-            res.chunks.append(ChunkReport(kept=True, reason=note, messages=len(msgs), **base))
+            seqs: dict[int, tuple[int, int]] = {}
+            for m in msgs:
+                lo_hi = seqs.get(m.channel_id)
+                seqs[m.channel_id] = (m.sequence, m.sequence) if lo_hi is None else (
+                    min(lo_hi[0], m.sequence), max(lo_hi[1], m.sequence))
+            res.chunks.append(ChunkReport(kept=True, reason=note, messages=len(msgs), crc=h["crc"],
+                                          sequences=tuple((c, a, b) for c, (a, b) in sorted(seqs.items())), **base))
             last_index = index
             pos = end
             continue

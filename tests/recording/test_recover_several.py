@@ -122,28 +122,68 @@ def test_cut_recording_followed_by_another(runs, tmp_path):
     assert by_topic(messages(split_path(out, 2))) == by_topic(messages(motored))
 
 
-@pytest.mark.parametrize("where", ["after_itself", "at_the_end"])
+@pytest.mark.parametrize("where", ["after_itself", "at_the_end", "before_itself"])
 def test_repeated_chunk_is_kept_once(runs, tmp_path, capsys, where):
+    """A chunk's record copied after itself, to the end, or to before its own place (chunk 2
+    after chunk 0): every message once, in the original order."""
     fired = runs["fired"]
     data = fired.read_bytes()
     res = scan(fired)
     assert len(res.chunks) == 4
-    copy = res.chunks[1]
-    at = copy.end if where == "after_itself" else res.chunks[-1].end
+    copy = res.chunks[1 if where != "before_itself" else 2]
+    at = {"after_itself": copy.end, "at_the_end": res.chunks[-1].end, "before_itself": res.chunks[0].end}[where]
+    size = copy.end - copy.offset
+    original_at = copy.offset if at > copy.offset else copy.offset + size
     bad = tmp_path / "dup.mcap"
     bad.write_bytes(data[:at] + data[copy.offset:copy.end] + data[at:])
     out = tmp_path / "fixed.mcap"
     assert main(["recover", str(bad), "-o", str(out)]) == 1
     cap = capsys.readouterr()
-    assert f"found at byte {at}: chunk at bytes {at}-{at + copy.end - copy.offset}: all its {copy.messages} " \
-           "messages repeat messages already kept" in cap.out
     assert messages(out) == messages(fired)  # every message once, in the original order
+    assert (f"found at byte {at}: chunk at bytes {at}-{at + size} is a copy of the chunk at byte {original_at} "
+            f"(the same bytes, {copy.messages} messages); kept once, at byte {original_at}") in cap.out
+    assert f"left out {copy.messages} repeated messages" in cap.out
     assert "repeated copies were left out" in cap.err
     report = recover(bad, out, overwrite=True, split=True)
     assert [f.kind for f in report.findings] == [REPEATED]
     assert report.repeated_messages == copy.messages and len(report.recordings) == 1
     assert main(["recover", str(bad), "-o", str(out), "--split", "--overwrite"]) == 0
     assert not split_path(out, 2).exists()
+
+
+def test_partly_repeated_messages_are_kept_once(runs, tmp_path):
+    """Messages repeated in a chunk of other bytes (a cut recording, then a chunk holding the
+    first half of its last chunk's messages again): the repeats are found one by one, kept once."""
+    from crankpress.recording.mcap_writer import LevelledWriter
+
+    fired = runs["fired"]
+    res = scan(fired)
+    last = res.chunks[-1]
+    with open(fired, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        tail = [(ch, m) for _, ch, m in reader.iter_messages(log_time_order=False)][-last.messages:]
+    tail_file = tmp_path / "tail.mcap"
+    with open(tail_file, "wb") as out:  # the same schema and channel ids as the recording's
+        w = LevelledWriter(out)
+        w.start(profile="crankpress", library="test")
+        for sid in sorted(summary.schemas):
+            schema = summary.schemas[sid]
+            assert w.register_schema(schema.name, schema.encoding, schema.data) == sid
+        for cid in sorted(summary.channels):
+            ch = summary.channels[cid]
+            assert w.register_channel(ch.topic, ch.message_encoding, ch.schema_id, dict(ch.metadata)) == cid
+        for ch, m in tail[: len(tail) // 2]:
+            w.add_message(ch.id, m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    extra = scan(tail_file).chunks
+    assert len(extra) == 1
+    bad = tmp_path / "partly.mcap"
+    bad.write_bytes(fired.read_bytes()[:last.end] + tail_file.read_bytes()[extra[0].offset:extra[0].end])
+    out = tmp_path / "fixed.mcap"
+    report = recover(bad, out)
+    assert messages(out) == messages(fired)
+    assert [f.kind for f in report.findings] == [REPEATED] and report.repeated_messages == len(tail) // 2
 
 
 def test_headerless_splice_of_another_recording(runs, tmp_path):
