@@ -9,7 +9,8 @@ crash cannot leave is found and never merged into the output (:class:`Finding`):
 MCAP file after (or inside) the first (``cat a.mcap b.mcap``), a second recording
 description or a changed metadata section, a schema or channel id defined again
 differently, messages whose per-channel sequence number goes back (the recorder numbers
-every channel 0, 1, 2, ...), and messages or metadata records repeated with the same
+every channel 0, 1, 2, ...), a chunk copied byte for byte (:func:`_copies` keeps the copy
+that stands in its place), and messages or metadata records repeated with the same
 sequence number, log time and bytes. Log time alone is not a sign: a topic may hold its
 messages in another order than time (a processed recording writes its cycle metrics
 cylinder by cylinder), so only a sequence number that goes back counts, and the log times

@@ -288,3 +288,25 @@ def test_split_refuses_an_existing_numbered_output(runs, tmp_path, capsys):
     assert "fixed.2.mcap exists" in capsys.readouterr().err
     assert not out.exists() and split_path(out, 2).read_bytes() == b"keep me"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.2.mcap", "joined.mcap"]
+
+
+@pytest.mark.slow
+def test_any_chunk_copied_to_any_place(runs, tmp_path):
+    """Each of the 4 chunks copied to before each chunk and to after the last (20 files): the
+    output is the recording, every message once, in its order, and the copy is named."""
+    fired = runs["fired"]
+    data = fired.read_bytes()
+    res = scan(fired)
+    want = messages(fired)
+    places = [c.offset for c in res.chunks] + [res.chunks[-1].end]
+    for k, copy in enumerate(res.chunks):
+        for at in places:
+            bad = tmp_path / f"dup{k}_{at}.mcap"
+            bad.write_bytes(data[:at] + data[copy.offset:copy.end] + data[at:])
+            out = tmp_path / f"fixed{k}_{at}.mcap"
+            report = recover(bad, out)
+            assert messages(out) == want, (k, at)
+            assert [f.kind for f in report.findings] == [REPEATED], (k, at)
+            assert report.repeated_messages == copy.messages
+            bad.unlink()
+            out.unlink()
