@@ -266,9 +266,11 @@ def test_cut_at_any_byte_then_another_recording(runs, tmp_path):
         alone.write_bytes(fired[:cut_at])
         joined.write_bytes(fired[:cut_at] + coast.read_bytes())
         want = recover(alone, tmp_path / f"alone{i}_fixed.mcap")
-        assert not want.findings, cut_at
         out = tmp_path / f"fixed{i}.mcap"
-        report = recover(joined, out, split=True)
+        recover(joined, out)
+        assert messages(out) == messages(tmp_path / f"alone{i}_fixed.mcap"), cut_at
+        assert not want.findings, cut_at
+        report = recover(joined, out, split=True, overwrite=True)
         assert [f.kind for f in report.findings] == [ANOTHER_FILE] and report.findings[0].offset == cut_at
         assert messages(out) == messages(tmp_path / f"alone{i}_fixed.mcap"), cut_at
         assert by_topic(messages(split_path(out, 2))) == by_topic(messages(coast)), cut_at
@@ -310,3 +312,17 @@ def test_any_chunk_copied_to_any_place(runs, tmp_path):
             assert report.repeated_messages == copy.messages
             bad.unlink()
             out.unlink()
+
+
+def test_second_header_without_its_magic(runs, tmp_path):
+    """The second file's opening magic lost: its Header record alone starts it."""
+    fired, coast = runs["fired"], runs["coast"]
+    joined = tmp_path / "joined.mcap"
+    joined.write_bytes(fired.read_bytes() + coast.read_bytes()[8:])
+    out = tmp_path / "fixed.mcap"
+    recover(joined, out)
+    assert by_topic(messages(out)) == by_topic(messages(fired))
+    report = recover(joined, out, split=True, overwrite=True)
+    assert [f.kind for f in report.findings] == [ANOTHER_FILE]
+    assert report.findings[0].offset == fired.stat().st_size
+    assert by_topic(messages(split_path(out, 2))) == by_topic(messages(coast))
