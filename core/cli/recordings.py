@@ -285,8 +285,10 @@ def run_recover(args: argparse.Namespace) -> int:
         return 1
     lost = [r for r in report.unwritten]
     if lost:
-        print(f"{args.file}: recording(s) {', '.join(str(r.number) for r in lost)} could not be written "
-              "(no description survived); the others were", file=sys.stderr)
+        which = ", ".join(str(r.number) for r in lost)
+        print(f"{args.file}: recording{'s' if len(lost) > 1 else ''} {which} not written: its 'crankpress' "
+              "metadata record (the recording's description) did not survive; the others were written",
+              file=sys.stderr)
         return 1
     return 0
 

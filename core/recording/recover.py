@@ -319,7 +319,9 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
                     if r.seen.get(topic, {}).get(m.sequence) == _data_key(m):
                         repeats.append(m.sequence)
                         continue
-                    why = (f"the sequence numbers of {topic} go back from {last[0]} to {m.sequence} "
+                    step = (f"go back from {last[0]} to {m.sequence}" if m.sequence < last[0] else
+                            f"repeat {m.sequence} with other data")
+                    why = (f"the sequence numbers of {topic} {step} "
                            f"(log time {last[1] / 1e9:.3f} -> {m.log_time / 1e9:.3f} s)")
                     findings.append(Finding(offset, NEW_RECORDING, f"{what}: {why}: another recording starts here"))
                     r = start(offset, r.part, why)

@@ -221,7 +221,7 @@ def test_chunks_of_another_recording_without_metadata(runs, tmp_path, capsys):
     assert f"found at byte {res.chunks[-1].end}: chunk at bytes" in cap.out
     assert "another recording starts here" in cap.out
     assert "recording 2 from byte" in cap.out and "not written: its description" in cap.out
-    assert "could not be written" in cap.err
+    assert "recording 2 not written: its 'crankpress' metadata record" in cap.err
     assert not split_path(out, 2).exists()
 
 
