@@ -80,9 +80,13 @@ class AverageCycle:
         return self.mean_cycle_bar
 
     def predict(self, u: np.ndarray) -> np.ndarray:
-        """``mean_cycle_bar`` tiled to ``u.shape[:2]``."""
-        n_cycles = np.shape(u)[0]
-        return np.tile(self._mean(), (n_cycles, 1))
+        """``mean_cycle_bar`` tiled to ``u.shape[:2]``; ValueError when the cycles have another length."""
+        n_cycles, spc = np.shape(u)[:2]
+        mean = self._mean()
+        if spc != mean.shape[0]:
+            raise ValueError(f"the average cycle has {mean.shape[0]} samples; these cycles have {spc} (another "
+                             "angle grid step): process the recording with the model's step or retrain")
+        return np.tile(mean, (n_cycles, 1))
 
     def initial_state(self) -> CyclePosition:
         """At the start of a cycle."""

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -202,6 +203,7 @@ def model_from_document(doc: Mapping[str, Any], name: str = "model") -> NarxMode
     extra = {k for k, v in doc.items() if isinstance(v, np.ndarray)} - arrays
     if arrays != {"W", "V"} or extra:
         raise ModelFileError(f"{name}: expected arrays W and V, got {sorted(arrays | extra)}")
+    check_values("ragd", doc, name)
     try:
         W, V = np.array(doc["W"], dtype=np.float64), np.array(doc["V"], dtype=np.float64)
         info = dict(doc.get("info") or {})
@@ -219,25 +221,249 @@ def model_from_document(doc: Mapping[str, Any], name: str = "model") -> NarxMode
 
 def check_model(model: NarxModel, name: str = "model") -> None:
     """Refuse weights and scalings a model cannot be run with (ModelFileError naming ``name``):
-    non-finite weights, an input scaling whose length is not the number of inputs, a scale
-    that is not finite and > 0, an offset that is not finite."""
+    weights that are not finite or beyond :data:`MAX_WEIGHT`, an input scaling whose length is
+    not the number of inputs, scales and offsets outside the bounds of :func:`check_values`."""
     for key, w in (("W", model.W), ("V", model.V)):
-        if not np.all(np.isfinite(w)):
-            raise ModelFileError(f"{name}: weights {key} hold {int(np.sum(~np.isfinite(w)))} non-finite values "
-                                 "(NaN/inf); retrain the model")
+        _weights(f"{name}: weights {key}", w)
     s, n = model.scaling, model.config.n_inputs
     for key in ("input_offset", "input_scale"):
         v = np.asarray(getattr(s, key), dtype=np.float64)
         if v.shape != (n,):
             raise ModelFileError(f"{name}: scaling.{key} has {v.size} values, the model has {n} inputs; "
-                                 f"it must hold one per input")
-        if not np.all(np.isfinite(v)) or (key == "input_scale" and not np.all(v > 0)):
-            what = "finite and > 0" if key == "input_scale" else "finite"
-            raise ModelFileError(f"{name}: scaling.{key} = {v.tolist()}; every value must be {what}")
-    if not (np.isfinite(s.target_scale_bar) and s.target_scale_bar > 0):
-        raise ModelFileError(f"{name}: scaling.target_scale_bar = {s.target_scale_bar}; it must be finite and > 0")
-    if not np.isfinite(s.target_offset_bar):
-        raise ModelFileError(f"{name}: scaling.target_offset_bar = {s.target_offset_bar}; it must be finite")
+                                 f"it must hold one per input; {RETRAIN}")
+    _numbers(name, "scaling.input_offset", s.input_offset, -MAX_INPUT_UNITS, MAX_INPUT_UNITS, "finite")
+    _numbers(name, "scaling.input_scale", s.input_scale, 0.0, MAX_INPUT_UNITS, "finite and > 0", lo_open=True)
+    _number(name, "scaling.target_scale_bar", s.target_scale_bar, 0.0, MAX_PRESSURE_BAR, "finite and > 0",
+            lo_open=True)
+    _number(name, "scaling.target_offset_bar", s.target_offset_bar, -MAX_PRESSURE_BAR, MAX_PRESSURE_BAR, "finite")
+
+
+# ---- value checks: one schema of a model file's values -------------------------------
+
+#: What every refusal of a model file's value tells the user to do.
+RETRAIN = "retrain the model or restore the file"
+#: Largest magnitude of a network weight. The network runs on scaled inputs and target
+#: (zero mean, unit spread), the hidden units are logistic (saturated beyond |W x| ~ 40) and the
+#: output is O(1): trained weights are O(1..100) (3.4 and 0.93 for the CLI's default training),
+#: so a weight beyond 1e6 is four orders past any trained network: damage, not a model.
+MAX_WEIGHT = 1.0e6
+#: Largest magnitude of a pressure a model stores (bar): an offset or scale of the target,
+#: the physical inverse's clipping range and p0, the average cycle. Cylinder-pressure sensors
+#: end at 250-500 bar; twice the largest range leaves room for any engine.
+MAX_PRESSURE_BAR = 1000.0
+#: Largest magnitude of a kinematic quantity a model stores in its input's unit (an input
+#: offset or scale, an inverse model's centre and half range): crank speeds stay below
+#: 20,000 rpm (2100 rad/s), accelerations below ~1e5 rad/s^2 (a gas torque of 1 kNm on a crank
+#: train of 0.01 kg m^2) and jerks (rad/s^2 per rad) below ~1e8 at any speed; 1e9 is past all.
+MAX_INPUT_UNITS = 1.0e9
+#: Largest magnitude of an inverse model's coefficient (bar per unit of a feature that lies in
+#: [-clip, clip]); fitted ones are O(1..100) bar (16 for the CLI's default training); as MAX_WEIGHT.
+MAX_COEFFICIENT_BAR = 1.0e6
+#: Largest magnitude of the physical inverse's fitted inertia, kg m^2: a car engine's crank
+#: train with its dyno is 0.1-1 kg m^2, a large marine engine's ~1e5.
+MAX_INERTIA_KG_M2 = 1.0e6
+#: Largest count of a model's architecture (hidden neurons, delays, samples per cycle, a
+#: Chebyshev order or an input index): a network of 1e6 neurons or a delay line of 1e6 samples
+#: (1400 cycles at 1 deg) is no trained model; the shapes of its arrays are checked besides.
+MAX_COUNT = 1_000_000
+
+
+def _fail(where: str, key: str, value: Any, what: str) -> ModelFileError:
+    text = repr(value) if not isinstance(value, (list, tuple)) or len(value) <= 8 else f"[{len(value)} values]"
+    return ModelFileError(f"{where}: {key} = {text}; {what}; {RETRAIN}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _number(where: str, key: str, value: Any, lo: float, hi: float, what: str = "finite", *,
+            lo_open: bool = False) -> float:
+    """``value`` as a float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), else a ModelFileError
+    saying it must be ``what`` and within the bounds."""
+    ok = _is_number(value) and math.isfinite(float(value)) and (float(value) > lo if lo_open else float(value) >= lo) \
+        and float(value) <= hi
+    if not ok:
+        raise _fail(where, key, value, f"it must be {what}, within {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+    return float(value)
+
+
+def _numbers(where: str, key: str, values: Any, lo: float, hi: float, what: str = "finite", *,
+             lo_open: bool = False, size: int | None = None) -> np.ndarray:
+    """A list (or array) of numbers, each as :func:`_number`; ``size``: its required length."""
+    if isinstance(values, np.ndarray):
+        values = values.tolist()
+    if not isinstance(values, (list, tuple)) or not values or (size is not None and len(values) != size):
+        need = f"{size} numbers" if size is not None else "a non-empty list of numbers"
+        raise _fail(where, key, values, f"expected {need}")
+    a = np.asarray([v if _is_number(v) else np.nan for v in values], dtype=np.float64)
+    bad = ~np.isfinite(a) | (a <= lo if lo_open else a < lo) | (a > hi)
+    if bad.any():
+        raise _fail(where, key, values, f"every value must be {what}, within {'(' if lo_open else '['}{lo:g}, {hi:g}] "
+                                        f"({int(bad.sum())} are not)")
+    return a
+
+
+def _integer(where: str, key: str, value: Any, lo: int, hi: int = MAX_COUNT, *, optional: bool = False) -> int | None:
+    """An integer in ``[lo, hi]`` (a JSON integer: not 6.5, not "2", not true), or None when ``optional``."""
+    if value is None and optional:
+        return None
+    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)) or not lo <= value <= hi:
+        raise _fail(where, key, value, f"it must be an integer from {lo} to {hi}"
+                                       + (" (or null)" if optional else ""))
+    return int(value)
+
+
+def _table(where: str, key: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise ModelFileError(f"{where}: cannot load the model ({key} is a JSON {type(value).__name__}, expected an "
+                             f"object); {RETRAIN}")
+    return value
+
+
+def _array(where: str, key: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
+    """A float array of ``shape`` (None: any length) from an ndarray or nested lists."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ModelFileError(f"{where}: {key} is not an array of numbers; {RETRAIN}") from None
+    if a.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, a.shape, strict=True)) \
+            or a.size == 0:
+        want = "(" + ", ".join("n" if n is None else str(n) for n in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ModelFileError(f"{where}: {key} has shape {a.shape}, expected {want} and not empty; {RETRAIN}")
+    return a
+
+
+def _weights(what: str, w: np.ndarray, bound: float = MAX_WEIGHT) -> None:
+    """Refuse non-finite values and values beyond ``bound`` (``what`` names the file and array)."""
+    w = np.asarray(w, dtype=np.float64)
+    if not np.all(np.isfinite(w)):
+        raise ModelFileError(f"{what} hold {int(np.sum(~np.isfinite(w)))} non-finite values (NaN/inf); {RETRAIN}")
+    big = np.abs(w) > bound
+    if big.any():
+        raise ModelFileError(f"{what} hold {int(big.sum())} values beyond +-{bound:g} (largest "
+                             f"{float(np.abs(w).max()):.3g}); a fitted model's are O(1..100): {RETRAIN}")
+
+
+def _check_network(doc: Mapping[str, Any], where: str) -> None:
+    """A NARX network's document: integer architecture, input names, scaling, W and V."""
+    config = _table(where, "config", doc["config"])
+    n = _integer(where, "config.n_inputs", config["n_inputs"], 1, 64)
+    d = _integer(where, "config.input_delay", config["input_delay"], 0)
+    lag = _integer(where, "config.output_delay", config["output_delay"], 1)
+    m = _integer(where, "config.n_hidden", config["n_hidden"], 1)
+    assert n is not None and d is not None and lag is not None and m is not None  # not optional
+    names = config["input_names"]
+    if not isinstance(names, list) or len(names) != n or not all(isinstance(v, str) and v for v in names):
+        raise _fail(where, "config.input_names", names, f"expected {n} input names (config.n_inputs), such as "
+                                                        "\"alpha_rad_s2\"")
+    scaling = _table(where, "scaling", doc["scaling"])
+    for key in ("input_offset", "input_scale"):
+        v = scaling[key]
+        if isinstance(v, list) and len(v) != n:  # the length first: the message a user can act on
+            raise ModelFileError(f"{where}: scaling.{key} has {len(v)} values, the model has {n} inputs; "
+                                 f"it must hold one per input; {RETRAIN}")
+    _numbers(where, "scaling.input_offset", scaling["input_offset"], -MAX_INPUT_UNITS, MAX_INPUT_UNITS, size=n)
+    _numbers(where, "scaling.input_scale", scaling["input_scale"], 0.0, MAX_INPUT_UNITS, "finite and > 0",
+             lo_open=True, size=n)
+    _number(where, "scaling.target_offset_bar", scaling["target_offset_bar"], -MAX_PRESSURE_BAR, MAX_PRESSURE_BAR)
+    _number(where, "scaling.target_scale_bar", scaling["target_scale_bar"], 0.0, MAX_PRESSURE_BAR, "finite and > 0",
+            lo_open=True)
+    n_reg = 1 + n * (d + 1) + lag
+    for key, shape in (("W", (m, n_reg)), ("V", (m + 1,))):
+        if key in doc:
+            try:
+                w = np.asarray(doc[key], dtype=np.float64) if isinstance(doc[key], (list, np.ndarray)) else None
+            except (TypeError, ValueError):
+                w = None
+            if w is None or w.shape != shape:
+                got = None if w is None else w.shape
+                raise ModelFileError(f"{where}: {key} must have shape {shape} (n_hidden {m}, {n} inputs, delays "
+                                     f"{d}/{lag}), got {got}; {RETRAIN}")
+            _weights(f"{where}: weights {key}", w)
+    if doc.get("best_epoch") is not None:
+        _integer(where, "best_epoch", doc["best_epoch"], 0)
+    if doc.get("format") == FORMAT_PRIOR:
+        prior = doc.get("prior")
+        if isinstance(prior, dict) and prior.get("kind") in _CHECKS and prior["kind"] not in ("ragd", "teacher_forced"):
+            check_values(prior["kind"], {k: v for k, v in prior.items() if k != "kind"}, f"{where} prior")
+
+
+def _check_average_cycle(doc: Mapping[str, Any], where: str) -> None:
+    a = _array(where, "mean_cycle_bar", doc["mean_cycle_bar"], (None,))
+    _numbers(where, "mean_cycle_bar", a, -MAX_PRESSURE_BAR, MAX_PRESSURE_BAR, "a pressure in bar")
+
+
+def _check_physical_inverse(doc: Mapping[str, Any], where: str) -> None:
+    _integer(where, "input_index", doc["input_index"], 0, 63)
+    _number(where, "theta0_deg", doc["theta0_deg"], -720.0, 720.0)
+    _number(where, "step_deg", doc["step_deg"], 0.0, 720.0, "finite and > 0", lo_open=True)
+    _numbers(where, "eps_fractions", doc["eps_fractions"], 0.0, 10.0, "finite and > 0", lo_open=True)
+    _number(where, "eps_fraction", doc["eps_fraction"], 0.0, 10.0, "finite and > 0 (a fraction of the largest lever)",
+            lo_open=True)
+    _number(where, "inertia_kg_m2", doc["inertia_kg_m2"], -MAX_INERTIA_KG_M2, MAX_INERTIA_KG_M2)
+    p = {k: _number(where, k, doc[k], -MAX_PRESSURE_BAR, MAX_PRESSURE_BAR, "a pressure in bar")
+         for k in ("p0_bar", "p_lo_bar", "p_hi_bar")}
+    if p["p_lo_bar"] > p["p_hi_bar"]:
+        raise _fail(where, "p_lo_bar", p["p_lo_bar"], f"it must not exceed p_hi_bar = {p['p_hi_bar']:g}")
+    geo = doc.get("geometry")
+    if geo is not None:
+        from crankpress.engine_description import EngineDescription, EngineFileError
+
+        try:
+            EngineDescription.from_metadata(_table(where, "geometry", geo), origin=where)
+        except EngineFileError as exc:
+            raise ModelFileError(f"{exc}; {RETRAIN}") from None
+
+
+def _check_inverse_model(doc: Mapping[str, Any], where: str) -> None:
+    idx = {k: _integer(where, k, doc[k], 0, 63, optional=True) for k in ("omega_index", "alpha_index")}
+    if idx["omega_index"] is None and idx["alpha_index"] is None:
+        raise _fail(where, "alpha_index", None, "an inverse model needs omega_index or alpha_index")
+    _number(where, "step_deg", doc["step_deg"], 0.0, 720.0, "finite and > 0", lo_open=True)
+    orders = doc["orders"]
+    if not isinstance(orders, list) or not orders:
+        raise _fail(where, "orders", orders, "expected a non-empty list of Chebyshev orders")
+    for i, k in enumerate(orders):
+        _integer(where, f"orders[{i}]", k, 1, 20)
+    _numbers(where, "window_degs", doc["window_degs"], 0.0, 720.0, "finite and > 0", lo_open=True)
+    _numbers(where, "ridges", doc["ridges"], 0.0, 1.0e6, "finite and >= 0")
+    # Chebyshev orders above 20 are no fit: T_20 at the clip bound 1.5 is ~1e8
+    _integer(where, "angle_order", doc["angle_order"], 0, 20)
+    _integer(where, "order", doc["order"], 0, 20)
+    _number(where, "clip", doc["clip"], 0.0, 100.0, "finite and > 0", lo_open=True)
+    _number(where, "window_deg", doc["window_deg"], 0.0, 720.0, "finite and > 0", lo_open=True)
+    _integer(where, "samples_per_cycle", doc["samples_per_cycle"], 1)
+    if "lags_deg" in doc:
+        _numbers(where, "lags_deg", doc["lags_deg"], 0.0, 360.0, "finite and > 0", lo_open=True)
+    for key, bound in (("centre", MAX_INPUT_UNITS), ("half_range", MAX_INPUT_UNITS), ("coef", MAX_COEFFICIENT_BAR)):
+        _weights(f"{where}: {key}", _array(where, key, doc[key], (None, None)), bound)
+    if not np.all(np.asarray(doc["half_range"], dtype=np.float64) > 0):
+        raise ModelFileError(f"{where}: half_range holds values <= 0; every half range must be > 0; {RETRAIN}")
+
+
+_CHECKS = {"ragd": _check_network, "teacher_forced": _check_network, "physical_inverse": _check_physical_inverse,
+           "average_cycle": _check_average_cycle, "inverse_model": _check_inverse_model,
+           "lagged_inverse": _check_inverse_model}
+
+
+def check_values(kind: str, doc: Mapping[str, Any], where: str) -> None:
+    """Check the values of an estimator's document of ``kind`` as they stand in the file,
+    before any conversion: finite numbers within the bounds above, integers that are JSON
+    integers (not 6.5, "2" or true), non-empty lists, shapes that fit the architecture.
+
+    Raises
+    ------
+    ModelFileError
+        Naming ``where`` (the file and estimator), the key and its value, and what to do.
+    """
+    check = _CHECKS.get(kind)
+    if check is None:
+        return
+    try:
+        check(doc, where)
+    except KeyError as exc:
+        raise ModelFileError(f"{where}: missing entry {exc}; not a complete crankpress model file; {RETRAIN}") from None
 
 
 # ---- bundles -----------------------------------------------------------------------
@@ -343,6 +569,7 @@ def _estimator(cls: type[Estimator], doc: object, file: Path, name: str) -> Esti
     """``cls.from_dict(doc)``; a malformed document is a ModelFileError naming the file and estimator."""
     if not isinstance(doc, dict):
         raise ModelFileError(f"{file}: estimator {name!r} is a JSON {type(doc).__name__}, expected an object")
+    check_values(cls.kind, doc, f"{file}: estimator {name!r}")
     try:
         return cls.from_dict(doc)
     except ModelFileError:

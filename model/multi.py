@@ -169,20 +169,103 @@ def recording_load_nm(cs: CycleSet) -> float | None:
     return None if load is None else float(load)
 
 
+def wheel_of(metadata: dict[str, Any]) -> dict[str, Any] | None:
+    """The crank signal a recording was made with, as plain data: ``chain`` (``"encoder"``,
+    ``"teeth"`` or ``"angle"``, from its ``source.kind``), ``ppr`` (an encoder's
+    ``sensors.encoder.ppr``) and ``wheel`` (a tooth wheel's pattern, ``sensors.tooth_wheel.crank_wheel``)
+    where the recording says; None when it says nothing of its crank signal."""
+    from ..recording.info import RecordingKind
+
+    out: dict[str, Any] = {}
+    kind = (metadata.get("source") or {}).get("kind") if isinstance(metadata.get("source"), dict) else None
+    try:
+        out["chain"] = RecordingKind(kind).chain
+    except ValueError:
+        pass
+    sensors = metadata.get("sensors") if isinstance(metadata.get("sensors"), dict) else {}
+    ppr = (sensors.get("encoder") or {}).get("ppr") if isinstance(sensors.get("encoder"), dict) else None
+    if isinstance(ppr, int) and not isinstance(ppr, bool):
+        out["ppr"] = ppr
+    tooth = sensors.get("tooth_wheel") if isinstance(sensors.get("tooth_wheel"), dict) else {}
+    if isinstance(tooth.get("crank_wheel"), str) and tooth["crank_wheel"] != "detected":
+        out["wheel"] = tooth["crank_wheel"]
+    return out or None
+
+
 def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
                    engine: EngineDescription) -> dict[str, Any]:
     """Plain-data validity range of a model trained on the ``train_parts`` cycles of ``sets``.
 
     ``speed_rpm``: [min, max] of the training cycles' mean speeds; ``load_nm``: [min, max]
     of the training recordings' test-point loads, None when any of them does not say;
-    ``engine``: the engine description's metadata it was trained with.
+    ``engine``: the engine description's metadata it was trained with; ``wheel``: the crank
+    signal of the training recordings (:func:`wheel_of`; None when they do not say or differ).
     """
     speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
     loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
     known = [v for v in loads if v is not None]
+    wheels = [wheel_of(c.metadata) for c, p in zip(sets, train_parts, strict=True) if len(p)]
     return {"speed_rpm": [float(speeds.min()), float(speeds.max())],
             "load_nm": None if len(known) != len(loads) else [min(known), max(known)],
-            "engine": engine.to_metadata()}
+            "engine": engine.to_metadata(),
+            "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None}
+
+
+#: Relative difference of a length (bore, stroke, con-rod) or of the compression ratio beyond
+#: which a recording's engine is another than the model's: a hand-typed description of the same
+#: engine rounds to 0.1 mm of ~80 mm (0.1 %) and states the compression ratio to 0.1 (1 % of
+#: 10), while engines of one family differ by 3 % or more (a 79 and an 82 mm bore).
+ENGINE_TOLERANCE = 0.01
+#: Difference of a firing TDC beyond which the firing order differs, deg (nominal TDCs are
+#: multiples of 720 / cylinders apart; the per-cylinder corrections are not part of the order).
+FIRING_TDC_TOLERANCE_DEG = 1.0
+_GEOMETRY = (("bore_m", "bore", 1000.0, "mm"), ("stroke_m", "stroke", 1000.0, "mm"),
+             ("conrod_m", "con-rod", 1000.0, "mm"), ("compression_ratio", "compression ratio", 1.0, ""))
+
+
+def engine_differences(validity: dict[str, Any] | None, cs: CycleSet) -> list[str]:
+    """What differs between the engine and crank signal a model was trained on (its
+    validity's ``engine`` and ``wheel``) and those of ``cs``: bore, stroke, con-rod and
+    compression ratio beyond :data:`ENGINE_TOLERANCE`, the cylinder count, the firing order
+    (nominal firing TDCs, :data:`FIRING_TDC_TOLERANCE_DEG`), the crank signal's chain, encoder
+    ppr and wheel pattern. Neither TDC offsets nor names are compared (they differ between
+    installations of one engine). One phrase per difference, e.g. ``bore 82.0 mm (trained
+    79.0 mm)``; empty when nothing differs or the model does not say."""
+    from ..engine_description import EngineDescription
+
+    if not validity:
+        return []
+    out: list[str] = []
+    if validity.get("engine"):
+        trained = EngineDescription.from_metadata(validity["engine"], "the model's training engine").geometry
+        g = cs.engine.geometry
+        for key, what, factor, unit in _GEOMETRY:
+            a, b = float(getattr(g, key)), float(getattr(trained, key))
+            if abs(a - b) > ENGINE_TOLERANCE * abs(b):
+                out.append(f"{what} {a * factor:.4g}{' ' + unit if unit else ''} (trained {b * factor:.4g}"
+                           f"{' ' + unit if unit else ''})")
+        if g.n_cylinders != trained.n_cylinders:
+            out.append(f"{g.n_cylinders} cylinders (trained {trained.n_cylinders})")
+        elif np.max(np.abs(np.subtract(g.firing_tdc_deg, trained.firing_tdc_deg))) > FIRING_TDC_TOLERANCE_DEG:
+            out.append(f"firing TDCs {[round(float(t), 1) for t in g.firing_tdc_deg]} deg (trained "
+                       f"{[round(float(t), 1) for t in trained.firing_tdc_deg]} deg)")
+    trained_wheel, wheel = validity.get("wheel"), wheel_of(cs.metadata)
+    if trained_wheel and wheel:
+        for key, what in (("chain", "crank signal"), ("ppr", "encoder ppr"), ("wheel", "tooth wheel")):
+            if key in trained_wheel and key in wheel and trained_wheel[key] != wheel[key]:
+                out.append(f"{what} {wheel[key]} (trained {trained_wheel[key]})")
+    return out
+
+
+def unchecked_note(validity: dict[str, Any] | None) -> str | None:
+    """A note when a model records nothing of its training engine or crank signal (written
+    before crankpress stored them): that part is not checked. None when both are recorded."""
+    missing = [what for key, what in (("engine", "engine"), ("wheel", "crank signal"))
+               if not validity or key not in validity]
+    if not missing:
+        return None
+    return (f"the model records no training {' or '.join(missing)} (written by an older crankpress): "
+            "whether the recording's is the same is not checked")
 
 
 def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.ndarray, list[str]]:
@@ -190,7 +273,8 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
 
     Returns ``(flags, reasons)``: a boolean per cycle (its mean speed outside the trained
     speed range by more than :data:`SPEED_MARGIN`, or the recording's load outside the
-    trained load range), and one sentence per reason. No range (an older model): no flags.
+    trained load range, or its engine or crank signal another than the trained one,
+    :func:`engine_differences`), and one sentence per reason. No range (an older model): no flags.
     """
     flags = np.zeros(len(cs), dtype=bool)
     reasons: list[str] = []
@@ -209,6 +293,10 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
         if load < known[0] - margin or load > known[1] + margin:
             reasons.append(f"its load {load:g} Nm lies outside the trained load range {known[0]:g}-{known[1]:g} Nm")
             flags[:] = True
+    diffs = engine_differences(validity, cs)
+    if diffs:
+        reasons.append(f"its engine is not the one the model was trained on: {', '.join(diffs)}")
+        flags[:] = True
     return flags, reasons
 
 
@@ -235,6 +323,18 @@ def validity_of(bundle: Bundle) -> dict[str, Any] | None:
         raise ValueError(what.format(f"speed_rpm = {v.get('speed_rpm')!r}, expected [min, max] in rpm"))
     if v.get("load_nm") is not None and not _pair(v["load_nm"]):
         raise ValueError(what.format(f"load_nm = {v['load_nm']!r}, expected [min, max] in Nm or null"))
+    if v.get("engine") is not None:
+        from ..engine_description import EngineDescription
+
+        try:
+            EngineDescription.from_metadata(v["engine"], f"the model's provenance '{VALIDITY_KEY}'")
+        except ValueError as exc:
+            raise ValueError(what.format(f"engine: {exc}")) from None
+    wheel = v.get("wheel")
+    if wheel is not None and (not isinstance(wheel, dict)
+                              or not all(isinstance(x, (str, int)) for x in wheel.values())):
+        raise ValueError(what.format(f"wheel = {wheel!r}, expected an object such as {{\"chain\": \"encoder\", "
+                                     "\"ppr\": 360}} or null"))
     return v
 
 

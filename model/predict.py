@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,6 +26,36 @@ PREDICTED_CYCLES_TOPIC = "/model/cycles"
 #: Topic and kind of the Marker of a cycle outside the model's validity range.
 EVENTS_TOPIC = "/events"
 OUTSIDE_KIND = "outside_validity"
+#: Kind of the Marker of a cycle whose reconstruction is not a possible pressure (its trace
+#: and figures are written as NaN).
+IMPLAUSIBLE_KIND = "implausible_reconstruction"
+#: The pressures a reconstruction can have, bar. No cylinder-pressure sensor measures above
+#: 500 bar (the largest ranges; heavy diesels peak at 250-300 bar). The merged trace is
+#: absolute, but a reconstruction carries the model's error: the closed loop's start from zero
+#: delay lines dips to -1.5 bar on a cycle of 15 bar, which `evaluate` scores as an error;
+#: 50 bar below vacuum (10 % of the largest sensor range) is past any fitted model's error.
+#: A sample outside, or one not finite, is no pressure.
+PLAUSIBLE_PRESSURE_BAR = (-50.0, 500.0)
+
+
+class ImplausibleReconstruction(ValueError):
+    """A model's reconstruction of every cycle of a recording is no possible pressure."""
+
+
+def implausible_cycles(pred_bar: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Which reconstructed cycles (rows of ``pred_bar``) hold a sample that is not finite or
+    lies outside :data:`PLAUSIBLE_PRESSURE_BAR`, and one sentence per such cycle."""
+    lo, hi = PLAUSIBLE_PRESSURE_BAR
+    finite = np.isfinite(pred_bar)
+    safe = np.where(finite, pred_bar, 0.0)
+    bad = ~finite.all(axis=1) | (safe < lo).any(axis=1) | (safe > hi).any(axis=1)
+    details = []
+    for i in np.flatnonzero(bad):
+        row = pred_bar[i]
+        worst = "non-finite samples" if not finite[i].all() else \
+            f"from {float(row.min()):.4g} to {float(row.max()):.4g} bar"
+        details.append(f"reconstruction {worst}, outside the plausible {lo:g}..{hi:g} bar")
+    return bad, details
 
 
 def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[list[B.Marker], list[str]]:
@@ -45,17 +76,23 @@ def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[list[B.Marker], list[
     return markers, reasons
 
 
-def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKind = EstimatorKind.RAGD
-                     ) -> Iterator[tuple[str, B.MergedPressure | B.CycleMetrics]]:
+def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKind = EstimatorKind.RAGD, *,
+                     pred: np.ndarray | None = None) -> Iterator[tuple[str, B.MergedPressure | B.CycleMetrics]]:
     """Blocks of the reconstruction: MergedPressure per cycle and CycleMetrics per cylinder.
 
     Yields ``(topic, block)``; the measured merged trace is written beside it. The
     CycleMetrics hold Pmax, its angle, the net IMEP and MFB50 of the reconstruction (each
     cylinder's cycle completed outside its window by its measured pressure, see
-    :func:`crankpress.model.evaluate.combustion_figures`); the other figures are NaN.
+    :func:`crankpress.model.evaluate.combustion_figures`); the other figures are NaN. A cycle
+    whose reconstruction is no possible pressure (:func:`implausible_cycles`) has its trace
+    and figures NaN. ``pred``: the reconstruction, if computed already.
     """
-    pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
-    m = cycle_errors(pred, cs.merged_bar, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg,
+    if pred is None:
+        pred = bundle.estimators[method].predict(input_arrays(cs, bundle.inputs))
+    bad, _ = implausible_cycles(pred)
+    pred = np.where(bad[:, None], np.nan, pred)
+    m = cycle_errors(np.where(bad[:, None], 0.0, pred), cs.merged_bar, theta0_deg=cycle_theta0_deg(cs),
+                     step_deg=cs.step_deg,
                      firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg,
                      geometry=cs.engine.corrected_geometry(), p_cyl_meas_bar=cs.pressure_bar)
     nan = float("nan")
@@ -63,6 +100,8 @@ def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKind = Estim
     if times is None:
         raise ValueError("the cycles carry no times (time_s); process the recording again")
     assert m.imep_pred_bar is not None and m.mfb50_pred_deg is not None  # computed: the geometry is given
+    for a in (m.pmax_pred_bar, m.theta_pred_deg, m.imep_pred_bar, m.mfb50_pred_deg):
+        a[bad] = np.nan
     for i, k in enumerate(cs.cycles):
         t0 = float(times[i])
         theta0 = float(cs.theta_deg[i, 0])
@@ -77,14 +116,28 @@ def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKind = Estim
                 mfb90_deg=nan, time_s=t0, source=label_of(method))
 
 
+@dataclass(frozen=True)
+class PredictionSummary:
+    """What :func:`write_predictions` wrote: cycles, those outside the model's validity range
+    (speed, load, engine) and those whose reconstruction is no possible pressure."""
+
+    cycles: int
+    outside_validity: int
+    implausible: int
+
+
 def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
                       overwrite: bool = False, engine: tuple[EngineDescription, str] | None = None,
-                      warn: Callable[[str], None] | None = None) -> int:
-    """Reconstruct every cycle of a processed recording into a new MCAP; returns the cycle count.
+                      warn: Callable[[str], None] | None = None) -> PredictionSummary:
+    """Reconstruct every cycle of a processed recording into a new MCAP.
 
-    Cycles outside the model's validity range get a Marker on ``/events``
-    (:func:`outside_markers`), counted in the ``prediction`` metadata as
-    ``outside_validity_cycles``; ``warn(text)`` is called with each reason.
+    Cycles outside the model's validity range (speed, load, another engine or crank signal)
+    get a Marker on ``/events`` (:func:`outside_markers`), counted in the ``prediction``
+    metadata as ``outside_validity_cycles`` (the reasons under ``outside_validity``);
+    ``warn(text)`` is called with each reason. A cycle whose reconstruction is no possible
+    pressure (:func:`implausible_cycles`) is written NaN (trace and figures) with a Marker of
+    kind :data:`IMPLAUSIBLE_KIND`, counted as ``implausible_cycles``; when that is every
+    cycle nothing is written (:class:`ImplausibleReconstruction`).
 
     ``engine`` = ``(EngineDescription, provenance note)`` overrides the recording's engine
     (e.g. an ``--engine`` file); the output stores the engine used and the note.
@@ -104,18 +157,39 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
                           "inputs": list(bundle.inputs), "best_epoch": bundle.model.info.get("best_epoch"),
                           "crankpress": __version__}
+    pred = bundle.estimators[EstimatorKind.RAGD].predict(input_arrays(cs, bundle.inputs))
+    bad, details = implausible_cycles(pred)
     markers, reasons = outside_markers(bundle, cs)
     for r in reasons:
         if warn is not None:
             warn(r)
+    if len(cs) and bad.all():
+        raise ImplausibleReconstruction(
+            f"{model_path}: its reconstruction of every cycle of {processed_path} is no possible pressure (cycle "
+            f"{int(cs.cycles[0])}: {details[0]}); nothing written: the model does not fit this recording"
+            + (" (see the warning)" if reasons else "") + " or is damaged; retrain the model or restore its files")
+    if bad.any() and warn is not None:
+        warn(f"{int(bad.sum())} of {len(cs)} cycles have a reconstruction outside the plausible "
+             f"{PLAUSIBLE_PRESSURE_BAR[0]:g}..{PLAUSIBLE_PRESSURE_BAR[1]:g} bar (e.g. cycle "
+             f"{int(cs.cycles[np.flatnonzero(bad)[0]])}: {details[0]}); written as NaN with {IMPLAUSIBLE_KIND} markers")
     meta["prediction"]["outside_validity_cycles"] = len(markers)
-    by_cycle = {int(m.extra["cycle"]): m for m in markers}
+    meta["prediction"]["outside_validity"] = reasons
+    meta["prediction"]["implausible_cycles"] = int(bad.sum())
+    by_cycle: dict[int, list[B.Marker]] = {}
+    for mk in markers:
+        by_cycle.setdefault(int(mk.extra["cycle"]), []).append(mk)
+    times = cs.time_s if cs.time_s is not None else np.zeros(len(cs))
+    for i, text in zip(np.flatnonzero(bad), details, strict=True):
+        k = int(cs.cycles[i])
+        by_cycle.setdefault(k, []).append(B.Marker(float(times[i]), IMPLAUSIBLE_KIND, text, PREDICTED_CYCLES_TOPIC,
+                                                   {"cycle": str(k)}))
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
-        for topic, block in predicted_blocks(bundle, cs):
-            if topic == PREDICTED_MERGED_TOPIC and block.cycle in by_cycle:
-                rec.write(by_cycle[block.cycle], EVENTS_TOPIC)
+        for topic, block in predicted_blocks(bundle, cs, pred=pred):
+            if topic == PREDICTED_MERGED_TOPIC:
+                for mk in by_cycle.get(block.cycle, ()):
+                    rec.write(mk, EVENTS_TOPIC)
             rec.write(block, topic)
-    return len(cs)
+    return PredictionSummary(len(cs), len(markers), int(bad.sum()))
 
 
 def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], *, metadata: dict[str, Any] | None = None,

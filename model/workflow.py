@@ -506,7 +506,43 @@ def load_bundle(path: str | Path) -> Bundle:
     """Inverse of :func:`save_bundle` (``path``: the main JSON or the stem); reads every
     bundle written so far."""
     estimators, inputs, curves, provenance = load_bundle_files(path)
+    names = _ragd_model(estimators).config.input_names
     if inputs is None:
-        names = _ragd_model(estimators).config.input_names
         inputs = tuple(k for k, v in INPUTS.items() if v[1] in names)
-    return Bundle(estimators, inputs, curves, provenance)
+    bundle = Bundle(estimators, inputs, curves, provenance)
+    p = Path(path)
+    check_bundle(bundle, p if p.suffix == ".json" else p.with_name(p.name + ".json"))
+    return bundle
+
+
+def check_bundle(bundle: Bundle, file: str | Path) -> None:
+    """What no single estimator's document can tell: the bundle's inputs are known, one per
+    input of the RAGD network, in its order (:data:`INPUTS`), every estimator's input column
+    is one of them, and its validity range is what ``crankpress train`` writes
+    (:func:`crankpress.model.multi.validity_of`).
+
+    Raises
+    ------
+    ModelFileError
+        Naming ``file``, the entry and its value, and what to do.
+    """
+    from .io import RETRAIN, ModelFileError
+    from .multi import validity_of
+
+    names = list(_ragd_model(bundle.estimators).config.input_names)
+    inputs = list(bundle.inputs)
+    expected = [INPUTS[n][1] if n in INPUTS else None for n in inputs]
+    if not inputs or expected != names:
+        known = ", ".join(f"{k} ({v[1]})" for k, v in INPUTS.items())
+        raise ModelFileError(f"{file}: inputs {inputs} do not match the network's config.input_names {names}; "
+                             f"expected one of {known} per network input, in its order; {RETRAIN}")
+    for key, est in bundle.estimators.items():
+        for attr in ("input_index", "omega_index", "alpha_index"):
+            col = getattr(est, attr, None)
+            if col is not None and not 0 <= col < len(inputs):
+                raise ModelFileError(f"{file}: estimator {label_of(key)!r}: {attr} = {col}, the model has "
+                                     f"{len(inputs)} inputs ({', '.join(inputs)}); {RETRAIN}")
+    try:
+        validity_of(bundle)
+    except ValueError as exc:
+        raise ModelFileError(f"{file}: {exc}") from None

@@ -222,13 +222,16 @@ def validity_text(validity: dict[str, Any]) -> str:
 
 def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], counts: Sequence[int],
                        which: str | Sequence[str], per_point: Sequence[Summaries], pooled: Summaries | None, fmt: str,
-                       head: str = "") -> None:
-    """A table per recording (its operating point and scored cycle count), then the pooled one."""
+                       head: str = "", flagged: Sequence[int] | None = None) -> None:
+    """A table per recording (its operating point and scored cycle count, and how many of them
+    lie outside the model's validity range when ``flagged`` says), then the pooled one."""
     from ..model.evaluate import format_table
 
     for i, (f, cs, n, summ) in enumerate(zip(files, sets, counts, per_point, strict=True)):
         label = which if isinstance(which, str) else which[i]
-        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {n} {label} cycles")
+        outside = f", {flagged[i]} of them outside the model's validity range (see the warning)" \
+            if flagged is not None and flagged[i] else ""
+        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {n} {label} cycles{outside}")
         print(format_table(summ, fmt))
     if len(files) > 1:
         if pooled is None:
@@ -249,6 +252,15 @@ def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None
         print(f"warning: {name}: {r}; the model was {validity_text(validity)} and may be far off "
               "there", file=file or sys.stderr)
     return flags
+
+
+def note_unchecked(bundle: Bundle, model: Path, *, file: TextIO | None = None) -> None:
+    """A note on stderr when the model records no training engine or crank signal (not checked)."""
+    from ..model.multi import unchecked_note, validity_of
+
+    note = unchecked_note(validity_of(bundle))
+    if note is not None:
+        print(f"note: {model.name}: {note}", file=file or sys.stderr)
 
 
 def cycles_with_engine(args: argparse.Namespace, cs: CycleSet) -> CycleSet:
@@ -339,11 +351,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
     bundle = load_bundle(args.model)
     sets = [cycles_with_engine(args, load_cycles(f)) for f in args.files]
     scored = [scored_index(bundle, cs) for cs in sets]
-    for f, cs in zip(args.files, sets, strict=True):
-        warn_outside(bundle, cs, f.name)
+    note_unchecked(bundle, args.model)
+    flags = [warn_outside(bundle, cs, f.name) for f, cs in zip(args.files, sets, strict=True)]
     per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
     print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
-                       pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ")
+                       pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ",
+                       flagged=[int(fl[i].sum()) for fl, (i, _) in zip(flags, scored, strict=True)])
     print(PAPER_NOTE)
     return 0
 
@@ -395,9 +408,11 @@ def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
 
 def _flagged_warning(f: Path) -> Callable[[str], None]:
     """``warn(reason)`` of :func:`crankpress.model.predict.write_predictions` for recording ``f``."""
+    from ..model.predict import IMPLAUSIBLE_KIND
+
     def warn(r: str) -> None:
-        print(f"warning: {f.name}: {r}; those cycles are flagged (outside_validity markers on /events)",
-              file=sys.stderr)
+        tail = "" if IMPLAUSIBLE_KIND in r else "; those cycles are flagged (outside_validity markers on /events)"
+        print(f"warning: {f.name}: {r}{tail}", file=sys.stderr)
 
     return warn
 
@@ -410,15 +425,20 @@ def run_predict(args: argparse.Namespace) -> int:
     outs = predict_outputs(args.files, args.output)
     if len(outs) > 1 or outs[0].parent != args.output.parent:
         args.output.mkdir(parents=True, exist_ok=True)
+    from ..model.workflow import load_bundle
+
+    note_unchecked(load_bundle(args.model), args.model)
     for f, out in zip(args.files, outs, strict=True):
         desc, note = resolve_for(load_cycles(f).metadata, engine_override(args))
-        n = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
-                              warn=_flagged_warning(f))
-        print(f"wrote {out}: reconstructed pressure of {n} cycles")
+        done = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
+                                 warn=_flagged_warning(f))
+        flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
+                                                 (done.implausible, "implausible, written as NaN")) if k]
+        print(f"wrote {out}: reconstructed pressure of {done.cycles} cycles"
+              + (f" ({'; '.join(flagged)})" if flagged else ""))
     viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:
         from ..model.predict import reconstruction_arrays
-        from ..model.workflow import load_bundle
         from ..viz.log_model import log_reconstruction
 
         viewer.call(log_reconstruction, **reconstruction_arrays(load_bundle(args.model), load_cycles(args.files[0])))

@@ -308,7 +308,8 @@ def test_epoch_selection_scores_on_the_datas_own_grid(data):
 
 @pytest.mark.parametrize("key", ["order", "samples_per_cycle", "angle_order"])
 def test_an_infinite_count_in_a_model_file_is_a_named_error(bundle, tmp_path, key):
-    """Found by `make fuzz`: int(Infinity) raised OverflowError instead of a ModelFileError."""
+    """Found by `make fuzz`: int(Infinity) raised OverflowError instead of a ModelFileError; now the
+    count is refused as no integer, naming the file, the key and the value."""
     from crankpress.model.io import ModelFileError
 
     _, b = bundle
@@ -317,5 +318,6 @@ def test_an_infinite_count_in_a_model_file_is_a_named_error(bundle, tmp_path, ke
     doc = json.loads(path.read_text())
     doc["estimators"]["inverse model"][key] = float("inf")
     path.write_text(json.dumps(doc))  # Python's json writes Infinity
-    with pytest.raises(ModelFileError, match=r"estimator 'inverse model' cannot be read \(OverflowError"):
+    with pytest.raises(ModelFileError, match=rf"m\.baselines\.json: estimator 'inverse model': {key} = inf; it must "
+                                             r"be an integer from \d+ to \d+; retrain the model or restore the file"):
         load_bundle(main)

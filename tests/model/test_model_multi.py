@@ -175,10 +175,12 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     assert re.search(rf"{n} of {n} cycles .* outside the trained speed range (99\d|10\d\d)-15\d\d rpm", err)
     assert main(["view", str(d / "fast_p.mcap"), "--model", str(model), "-o", str(d / "fast.rrd")]) == 0
     assert "warning: fast_p.mcap" in capsys.readouterr().err
-    assert main(["predict", str(model), str(d / "heavy_p.mcap"), "-o", str(d / "heavy_pred.mcap")]) == 0
-    assert "load 40 Nm lies outside the trained load range 10-20 Nm" in capsys.readouterr().err
-    heavy = open_recording(d / "heavy_pred.mcap")
-    assert len(heavy.blocks("/events")) == len(load_cycles(d / "heavy_p.mcap"))
+    # at twice the trained load this small network's reconstruction is no pressure on any cycle
+    # (-66..53 bar): predict warns why and refuses to write a file of impossible figures
+    assert main(["predict", str(model), str(d / "heavy_p.mcap"), "-o", str(d / "heavy_pred.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "load 40 Nm lies outside the trained load range 10-20 Nm" in err
+    assert "is no possible pressure" in err and not (d / "heavy_pred.mcap").exists()
 
 
 def test_one_recording_is_todays_protocol_and_old_models_still_load(points, capsys):
