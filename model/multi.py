@@ -176,19 +176,22 @@ def wheel_of(metadata: dict[str, Any]) -> dict[str, Any] | None:
     where the recording says; None when it says nothing of its crank signal."""
     from ..recording.info import RecordingKind
 
+    def section(d: Any, key: str) -> dict[str, Any]:
+        v = d.get(key) if isinstance(d, dict) else None
+        return v if isinstance(v, dict) else {}
+
     out: dict[str, Any] = {}
-    kind = (metadata.get("source") or {}).get("kind") if isinstance(metadata.get("source"), dict) else None
     try:
-        out["chain"] = RecordingKind(kind).chain
+        out["chain"] = RecordingKind(section(metadata, "source").get("kind")).chain
     except ValueError:
         pass
-    sensors = metadata.get("sensors") if isinstance(metadata.get("sensors"), dict) else {}
-    ppr = (sensors.get("encoder") or {}).get("ppr") if isinstance(sensors.get("encoder"), dict) else None
+    sensors = section(metadata, "sensors")
+    ppr = section(sensors, "encoder").get("ppr")
     if isinstance(ppr, int) and not isinstance(ppr, bool):
         out["ppr"] = ppr
-    tooth = sensors.get("tooth_wheel") if isinstance(sensors.get("tooth_wheel"), dict) else {}
-    if isinstance(tooth.get("crank_wheel"), str) and tooth["crank_wheel"] != "detected":
-        out["wheel"] = tooth["crank_wheel"]
+    wheel = section(sensors, "tooth_wheel").get("crank_wheel")
+    if isinstance(wheel, str) and wheel != "detected":
+        out["wheel"] = wheel
     return out or None
 
 

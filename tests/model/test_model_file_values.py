@@ -207,3 +207,36 @@ def test_another_encoder_is_named_and_an_older_model_loads_with_a_note(trained, 
     err = capsys.readouterr().err
     assert "note: m.json: the model records no training crank signal (written by an older crankpress)" in err
     assert "warning" not in err and out.exists()
+
+
+@pytest.mark.parametrize("geometry, metadata, expected", [
+    ({"n_cylinders": 4, "firing_tdc_deg": (0.0, 180.0, 360.0, 540.0)}, None, ["4 cylinders (trained 3)"]),
+    ({"firing_tdc_deg": (0.0, 480.0, 240.0)}, None,
+     ["firing TDCs [0.0, 480.0, 240.0] deg (trained [0.0, 240.0, 480.0] deg)"]),
+    ({"compression_ratio": 17.5, "stroke_m": 0.0765 * 1.02}, None,
+     ["stroke 78.03 mm (trained 76.5 mm)", "compression ratio 17.5 (trained 10)"]),
+    ({}, {"source": {"kind": "tooth_wheel"}, "sensors": {"tooth_wheel": {"crank_wheel": "36-2-1"}}},
+     ["crank signal teeth (trained encoder)"]),
+    ({}, {"source": {"kind": "encoder"}, "sensors": {"encoder": {"ppr": 720}}}, ["encoder ppr 720 (trained 360)"]),
+    ({}, {"source": {"kind": "tooth_wheel"}, "sensors": {"tooth_wheel": {"crank_wheel": "detected"}}},
+     ["crank signal teeth (trained encoder)"]),
+])
+def test_engine_differences_name_what_differs(trained, geometry, metadata, expected):
+    from dataclasses import replace
+
+    from crankpress.engine import EngineGeometry
+    from crankpress.engine_description import EngineDescription
+    from crankpress.model.multi import engine_differences
+
+    validity = load_bundle(trained / "m.json").provenance["validity"]
+    cs = load_cycles(trained / "p.mcap")
+    if geometry:
+        cs = cs.with_engine(EngineDescription(EngineGeometry(**geometry), tdc_offset_deg=0.0), "a test")
+    if metadata is not None:
+        cs = replace(cs, metadata={**cs.metadata, **metadata})
+    assert engine_differences(validity, cs) == expected
+    # a 36-2-1 model on a 60-2 recording: the pattern is named
+    teeth = {"chain": "teeth", "wheel": "60-2"}
+    cs36 = replace(cs, metadata={**cs.metadata, "source": {"kind": "tooth_wheel"},
+                                 "sensors": {"tooth_wheel": {"crank_wheel": "36-2-1"}}})
+    assert engine_differences({**validity, "wheel": teeth}, cs36)[-1] == "tooth wheel 36-2-1 (trained 60-2)"
