@@ -507,8 +507,8 @@ def load_bundle(path: str | Path) -> Bundle:
     bundle written so far."""
     estimators, inputs, curves, provenance = load_bundle_files(path)
     names = _ragd_model(estimators).config.input_names
-    if inputs is None:
-        inputs = tuple(k for k, v in INPUTS.items() if v[1] in names)
+    if inputs is None:  # in the network's order (each input's column)
+        inputs = tuple(k for n in names for k, v in INPUTS.items() if v[1] == n)
     bundle = Bundle(estimators, inputs, curves, provenance)
     p = Path(path)
     check_bundle(bundle, p if p.suffix == ".json" else p.with_name(p.name + ".json"))

@@ -240,3 +240,14 @@ def test_engine_differences_name_what_differs(trained, geometry, metadata, expec
     cs36 = replace(cs, metadata={**cs.metadata, "source": {"kind": "tooth_wheel"},
                                  "sensors": {"tooth_wheel": {"crank_wheel": "36-2-1"}}})
     assert engine_differences({**validity, "wheel": teeth}, cs36)[-1] == "tooth wheel 36-2-1 (trained 60-2)"
+
+
+def test_a_bundle_without_inputs_takes_them_in_the_networks_order(trained, tmp_path):
+    """The first bundles stored no ``inputs``; they are read from the network's input names, in its
+    column order (before: in the order of ``INPUTS``, which fed omega as alpha here)."""
+    main_json = _copy(trained, tmp_path)
+    names = ["omega_rad_s", "alpha_rad_s2"]
+    for f in ("m.json", "m.teacher_forced.json"):
+        _edit_json(tmp_path / f, lambda d: d["config"].__setitem__("input_names", names))
+    _edit_json(tmp_path / "m.baselines.json", lambda d: d.pop("inputs"))
+    assert load_bundle(main_json).inputs == ("omega", "alpha")
