@@ -58,6 +58,9 @@ class RecordSummary:
     interrupted: str | None = None
     #: 1-ppr (once per revolution) encoder edges recorded
     revolution_edges: int = 0
+    #: where an interrupted live recording was kept (``run.incomplete.mcap``, or ``run.incomplete.1.mcap``
+    #: when that name was taken), None otherwise
+    kept_path: Path | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -101,6 +104,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
     )
     shown = 0.0
     stop = None
+    rec = None
     try:
         with Recorder(path, metadata, source.attachments(), overwrite=overwrite, inputs=inputs,
                       keep_partial_as=keep_partial_as) as rec:
@@ -109,7 +113,8 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
             except KeyboardInterrupt as exc:
                 stop = exc
                 summary.interrupted = getattr(exc, "signal_name", "SIGINT")
-                _mark_interrupted(rec, summary, metadata)
+                mark_interrupted(rec, summary, metadata)
+                summary.counts["Marker"] = summary.counts.get("Marker", 0) + 1
             summary.messages = rec.message_count
             summary.bytes_data = rec.bytes_written
             if stop is not None:
@@ -119,6 +124,8 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
                 raise stop
     finally:
         bar.close()
+        if rec is not None:
+            summary.kept_path = rec.kept_path
     summary.duration_s = max(summary.duration_s, source.duration_s or 0.0)
     summary.wall_s = time.perf_counter() - t_start
     return summary
@@ -129,14 +136,14 @@ def _cycles(summary: RecordSummary) -> int:
     return max(summary.revolution_edges - 1, 0) // 2
 
 
-def _mark_interrupted(rec: Recorder, summary: RecordSummary, metadata: dict) -> None:
-    """The /events marker and the final ``interrupted`` metadata of a recording ended early."""
+def mark_interrupted(rec: Recorder, summary: RecordSummary, metadata: dict) -> None:
+    """The /events marker and the final ``interrupted`` metadata of a recording ended early
+    (the raw recording, and the derived one of live processing alike)."""
     requested = metadata.get("test_point", {}).get("cycles")
     cycles = _cycles(summary) if summary.revolution_edges else None
     detail = (f"recording ended by {summary.interrupted} after {summary.duration_s:.3f} s of data"
               + (f", {cycles} of {requested} cycles" if cycles is not None and requested else ""))
     rec.write(Marker(time_s=summary.duration_s, kind="interrupted", detail=detail))
-    summary.counts["Marker"] = summary.counts.get("Marker", 0) + 1
     rec.add_final_metadata("interrupted", {
         "interrupted": True, "signal": summary.interrupted, "duration_s": summary.duration_s,
         "cycles": cycles, "requested_cycles": requested, "messages": rec.message_count,

@@ -56,7 +56,7 @@ from .import_map import (
     stated_wheel,
 )
 from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
-from .sources import SourceError
+from .sources import Option, SourceError
 from .text_table import TextTable
 
 if TYPE_CHECKING:
@@ -84,8 +84,14 @@ class CsvSource(MappedFileSource):
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv", "sensors")
 
-    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
+    options = (*MappedFileSource.options,
+               Option("--allow-outside-paths", bool, "read the files a mapping's file = entries name even outside "
+                      "the data file's and the mapping's folders (refused by default)", False))
+
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1,
+                 allow_outside_paths: bool = False) -> None:
         self.path = Path(path)
+        self.allow_outside_paths = allow_outside_paths
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
         self.map = mapping if isinstance(mapping, ImportMap) else load_map(mapping)
@@ -133,10 +139,10 @@ class CsvSource(MappedFileSource):
                          skip_rows=c.get("skip_rows", 0), chunk_bytes=c.get("chunk_bytes", 1 << 20))
 
     def _edge_table(self, name: str, t: dict) -> TextTable:
-        p = Path(t["file"])
-        p = p if p.is_absolute() else self.path.parent / p
+        p = self.map.named_file(f"edges.{name}", t["file"], self.path.parent, allow_outside=self.allow_outside_paths)
         if not p.is_file():
-            raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: no such file {p}")
+            what = "not a regular file" if p.exists() else "no such file"
+            raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: {what} {p}")
         table = self._table(p)
         table.index(t["column"], f"edges.{name}")
         if self.time_column is None:

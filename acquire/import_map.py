@@ -49,6 +49,7 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,6 +122,29 @@ class ImportMap:
     counter_trigger_ticks: int | None = None  # [counters] trigger_ticks
     #: The ``[engine]`` (+ ``[operating_point]``) tables as an engine description, None if absent.
     engine: EngineDescription | None = None
+    #: The mapping file it was read from (None: built in code).
+    path: Path | None = None
+
+    def named_file(self, where: str, value: str, base: Path, *, allow_outside: bool = False) -> Path:
+        """The file ``[where] file = value`` names: a relative name beside the data file (in
+        ``base``, its folder). It must lie inside ``base`` or the mapping's own folder (links
+        resolved), so that a mapping cannot make an import read ``/etc/passwd`` or ``../../x``;
+        ``allow_outside`` (the user's ``--allow-outside-paths``) lifts that. The file is declared
+        read (:func:`~crankpress.recording.output.declare_input`): no output may replace it."""
+        from ..recording.output import declare_input
+
+        p = Path(value)
+        p = p if p.is_absolute() else base / p
+        if not allow_outside:
+            real = p.resolve()
+            folders = [base.resolve()] + ([self.path.resolve().parent] if self.path is not None else [])
+            if not any(real.is_relative_to(f) for f in folders):
+                inside = " or ".join(str(f) for f in dict.fromkeys(folders))
+                raise SourceError(f"mapping {self.path or ''}: [{where}] file = {value!r} is {real}, outside "
+                                  f"{inside} (the data file's and the mapping's folders); move the file there, "
+                                  "or pass --allow-outside-paths to read it where it is")
+        declare_input(p)
+        return p
 
     def entries(self) -> Iterator[tuple[str, dict]]:
         """``(where-in-mapping, table)`` of every mapped source channel."""
@@ -166,14 +190,15 @@ class MappedFileSource(Source):
 
     @classmethod
     def from_options(cls, path: str | Path, *, mapping: str | Path | None = None,
-                     block_s: float = 0.1) -> MappedFileSource:
-        """The source of ``path``; ``mapping`` (``--map``) is required."""
+                     block_s: float = 0.1, **options: Any) -> MappedFileSource:
+        """The source of ``path``; ``mapping`` (``--map``) is required; ``options`` are a
+        subclass's own (declared in its ``options``), handed to its ``__init__``."""
         if mapping is None:
             raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
                               "(docs/importing.md)")
         if not (isinstance(block_s, (int, float)) and math.isfinite(block_s) and block_s > 0):
             raise SourceError(f"--block-s must be > 0 s (got {block_s}); e.g. 0.1 for 100 ms blocks")
-        return cls(path, mapping, block_s=block_s)  # type: ignore[call-arg]  # the subclasses' __init__
+        return cls(path, mapping, block_s=block_s, **options)  # type: ignore[call-arg]  # the subclasses' __init__
 
 
 def check_keys(where: str, table: object, allowed: set) -> dict:
@@ -222,7 +247,7 @@ def load_map(path: str | Path) -> ImportMap:
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
                           f"known: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
-    m = ImportMap(text=text, csv=data.get("csv", {}))
+    m = ImportMap(text=text, csv=data.get("csv", {}), path=Path(path))
     check_keys("csv", m.csv, CSV_KEYS)
     m.engine = mapping_engine(data, path)
     for role, t in data.get("counters", {}).items():

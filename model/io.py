@@ -47,7 +47,7 @@ import numpy as np
 
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
-from crankpress.recording.output import atomic_outputs
+from crankpress.recording.output import atomic_outputs, declare_input
 
 if TYPE_CHECKING:
     from crankpress.model.estimator import Estimator
@@ -135,6 +135,17 @@ def write_document(path: PathLike, doc: Mapping[str, Any], *, inputs: Inputs = (
     return json_path
 
 
+def _own_weights(json_path: Path, name: str) -> Path:
+    """The weights file ``name`` beside ``json_path``, refused when it is a link to a file outside
+    the model's folder; declared as read (no output of the command may replace it)."""
+    npz_path = json_path.with_name(name)
+    if npz_path.is_symlink() and npz_path.resolve().parent != json_path.resolve().parent:
+        raise ModelFileError(f"{json_path}: weights_file {name!r} is a link to {npz_path.resolve()}, outside the "
+                             f"model's folder; copy the weights into {json_path.parent} as {name}")
+    declare_input(npz_path)
+    return npz_path
+
+
 def read_document(path: PathLike) -> dict[str, Any]:
     """Inverse of :func:`write_document` (arrays as float64 ndarrays, ``allow_pickle=False``).
 
@@ -158,7 +169,7 @@ def read_document(path: PathLike) -> dict[str, Any]:
         if not isinstance(name, str) or not name or Path(name).name != name:
             raise ModelFileError(f"{json_path}: weights_file is {name!r}; expected the name of the .npz file "
                                  "beside it")
-        npz_path = json_path.with_name(name)
+        npz_path = _own_weights(json_path, name)
         try:
             with np.load(npz_path, allow_pickle=False) as z:
                 doc.update({k: np.array(z[k], dtype=np.float64) for k in z.files})

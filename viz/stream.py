@@ -61,10 +61,13 @@ class ViewerSpec:
         One of :data:`VIEWER_MODES`.
     target : str or None
         The URL for ``connect`` (default :data:`DEFAULT_URL`), the .rrd path for ``save``.
+    overwrite : bool
+        ``save`` may replace an existing file (the command's ``--overwrite``).
     """
 
     mode: str = "none"
     target: str | None = None
+    overwrite: bool = False
 
     @classmethod
     def parse(cls, words: str | Sequence[str] | None) -> ViewerSpec:
@@ -363,7 +366,10 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
 
             if spec.target is None:
                 raise ValueError("--viewer save needs a file name, e.g. --viewer save run.rrd")
-            output = AtomicOutput(spec.target, overwrite=True, what="a viewer file")
+            from ..recording.output import check_other_output
+
+            check_other_output(spec.target, "--viewer save")
+            output = AtomicOutput(spec.target, overwrite=spec.overwrite, what="a viewer file")
             if not output.path.parent.is_dir():  # a viewer never makes folders
                 raise FileNotFoundError(f"folder {output.path.parent} does not exist")
             rec.save(str(output.begin()))

@@ -75,7 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import traceback
 
-    from .options import check_inputs, input_arguments
+    from ..recording.output import declare_output, reading
+    from .options import check_inputs, input_arguments, input_paths
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -84,7 +85,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         check_inputs(parser, args)
-        return int(args.func(args) or 0)
+        with reading(input_paths(parser, args)):  # no output may replace a file the command reads
+            if isinstance(getattr(args, "output", None), Path):
+                declare_output(args.output, "output")
+            if getattr(args, "viewer", None) is not None:
+                from .viewer import check_viewer_save
+
+                check_viewer_save(args)
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

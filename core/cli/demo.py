@@ -381,7 +381,10 @@ def _view(args: argparse.Namespace, out: Path, processed: Path, bundle: Bundle, 
     from .viewer import open_job_viewer
 
     words = args.viewer or ["save", str(out / "demo.rrd")]
-    viewer = open_job_viewer(argparse.Namespace(viewer=words), "crankpress demo", model=True, training=True)
+    # the default .rrd is the demo's own, replaced on every run like its results; a --viewer save
+    # FILE the user names is never replaced (the demo has no --overwrite)
+    viewer = open_job_viewer(argparse.Namespace(viewer=words, overwrite=args.viewer is None), "crankpress demo",
+                             model=True, training=True)
     if viewer is None:
         print("  no viewer (--viewer none)")
         return

@@ -178,6 +178,12 @@ def run_train(args: argparse.Namespace) -> int:
             check_output(path, inputs=tuple(files), what="a model")
         except FileExistsError:
             raise FileExistsError(f"{path} exists; choose another -o stem") from None
+    from ..recording.output import declare_output
+    from .viewer import check_viewer_save
+
+    for path in bundle_paths(args.output):
+        declare_output(path, "model file")
+    check_viewer_save(args)
     sets = [cycles_with_engine(args, load_cycles(f)) for f in files]
 
     def announce(t: Training) -> None:
@@ -308,7 +314,7 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         epilog=("examples:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap\n"
                 "  crankpress evaluate models/map.json rec/p1300_15.mcap rec/p1000_10.mcap"),
     )
-    add_input(p, "model", expects="a model .json", help="model JSON (from `crankpress train`)")
+    add_input(p, "model", expects="a model .json", names=model_files, help="model JSON (from `crankpress train`)")
     add_inputs(p, "files", expects="a processed .mcap recording",
                help="processed recordings (or a quoted glob pattern): a table per recording, then the pooled one")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
@@ -368,7 +374,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
                 "-o recordings/nominal_pred.mcap\n"
                 "  crankpress predict models/map.json rec/p1300_15.mcap rec/p1700_15.mcap -o rec/pred"),
     )
-    add_input(p, "model", expects="a model .json", help="model JSON")
+    add_input(p, "model", expects="a model .json", names=model_files, help="model JSON")
     add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
     add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
                       quiet=False)
@@ -376,6 +382,14 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
+
+
+def model_files(path: Path) -> list[Path]:
+    """The files of the model bundle ``path`` (its JSON) besides it that exist: weights, baselines,
+    curves (:func:`~crankpress.model.io.bundle_paths`); they are read with it."""
+    from ..model.io import bundle_paths
+
+    return [p for p in bundle_paths(path) if p.exists() and p != path]
 
 
 def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
@@ -408,6 +422,13 @@ def run_predict(args: argparse.Namespace) -> int:
     from .viewer import open_job_viewer
 
     outs = predict_outputs(args.files, args.output)
+    from ..recording.output import check_output, declare_output
+    from .viewer import check_viewer_save
+
+    for out in outs:  # every output checked before the first is written
+        check_output(out, overwrite=args.overwrite, what="a recording")
+        declare_output(out, "output")
+    check_viewer_save(args)
     if len(outs) > 1 or outs[0].parent != args.output.parent:
         args.output.mkdir(parents=True, exist_ok=True)
     for f, out in zip(args.files, outs, strict=True):

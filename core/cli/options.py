@@ -54,12 +54,16 @@ def add_command(sub: argparse._SubParsersAction, name: str, run: Callable[[argpa
     return p
 
 
-def add_input(parser: argparse._ActionsContainer, *flags: str, expects: str, **kwargs: Any) -> argparse.Action:
+def add_input(parser: argparse._ActionsContainer, *flags: str, expects: str,
+              names: Callable[[Path], list[Path]] | None = None, **kwargs: Any) -> argparse.Action:
     """A file the command reads (``type=Path``); ``expects`` says what it must be ("a .mcap
-    recording"). :func:`check_inputs` refuses a missing, empty or folder path before the
-    command starts, naming the file (and option) and what was expected."""
+    recording"). :func:`check_inputs` refuses a missing, empty, special or folder path before
+    the command starts, naming the file (and option) and what was expected. ``names(path)``:
+    the further files that file makes the command read (a model's weights), also in the
+    command's input set (:func:`input_paths`)."""
     action = parser.add_argument(*flags, type=Path, **kwargs)
     action.expects = expects  # type: ignore[attr-defined]  # read back by input_arguments (getattr)
+    action.names = names  # type: ignore[attr-defined]
     return action
 
 
@@ -91,7 +95,14 @@ def add_inputs(parser: argparse.ArgumentParser, *flags: str, expects: str, **kwa
 
 
 def input_problem(path: Path, expects: str) -> str | None:
-    """What is wrong with ``path`` as an input that must be ``expects`` (None: nothing seen yet)."""
+    """What is wrong with ``path`` as an input that must be ``expects`` (None: nothing seen yet).
+
+    A FIFO, a device or a socket is refused before it is opened (reading one would block)."""
+    from ..recording.output import not_regular
+
+    kind = not_regular(path)
+    if kind is not None:
+        return f"is {kind}, not a regular file; expected {expects} (copy it to a file first)"
     if path.is_dir():
         return f"is a directory, expected {expects}"
     if not path.exists() and any(c in str(path) for c in GLOB_CHARS):
@@ -132,6 +143,19 @@ def check_inputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
         if problem is not None:
             flag = f"{action.option_strings[-1]} " if action.option_strings else ""
             raise ValueError(f"{flag}{path}: {problem}")
+
+
+def input_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Path]:
+    """Every input file given to the subcommand of ``args`` and the files they name
+    (:func:`add_input`'s ``names``): the start of the command's input set
+    (:func:`crankpress.recording.output.reading`), to which readers add what they resolve."""
+    paths: list[Path] = []
+    for action, path, _ in input_arguments(parser, args):
+        paths.append(path)
+        names = getattr(action, "names", None)
+        if names is not None and path.is_file():
+            paths.extend(names(path))
+    return paths
 
 
 def refuses_existing(out: Path, overwrite: bool, inputs: tuple = ()) -> bool:

@@ -142,6 +142,11 @@ def run_process(args: argparse.Namespace) -> int:
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
                  overwrite=args.overwrite, what="a recording")
+    from ..recording.output import declare_output
+    from .viewer import check_viewer_save
+
+    declare_output(out, "output")
+    check_viewer_save(args)
     from .engine import engine_override, warn_default_engine
 
     override = engine_override(args)

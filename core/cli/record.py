@@ -60,7 +60,9 @@ def _add_source_options(parser: argparse.ArgumentParser, classes: Iterable[type[
             else:
                 kwargs.update(type=o.type, default=o.default, metavar=o.flag.lstrip("-").replace("-", "_").upper())
             try:
-                group.add_argument(o.flag, **kwargs)
+                action = group.add_argument(o.flag, **kwargs)
+                if o.type is Path:  # a file the source reads: checked up front, in the command's input set
+                    action.expects = f"a {o.flag.lstrip('-')} file"  # type: ignore[attr-defined]  # as add_input
             except argparse.ArgumentError as exc:
                 warnings.warn(f"source {cls.name!r}: option {o.flag} left out: {exc}", SourceWarning, stacklevel=2)
             seen.add(o.flag)
@@ -182,13 +184,18 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     config = PipelineConfig.for_recording(info, calibration=cal)
     from ..recording.output import incomplete_path
 
-    path = out.with_name(out.stem + "_processed.mcap")
+    path = processed_path(out)
     derived = open_derived(path, config, source_metadata={**info.metadata,
                                                          "engine": engine_as_processed(info.engine, config)},
                            source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
                            keep_partial_as=incomplete_path(path), provenance={"engine": info.engine_note})
     return LivePipeline(config, sinks=[derived.write, *viewer_listeners]), derived
 
+
+
+def processed_path(out: Path) -> Path:
+    """The derived recording ``record --process`` writes beside ``out``: ``<stem>_processed.mcap``."""
+    return out.with_name(out.stem + "_processed.mcap")
 
 
 def _record_inputs(args: argparse.Namespace) -> tuple[Path, ...]:
@@ -206,7 +213,13 @@ def run_record(args: argparse.Namespace) -> int:
                          "--config bed.toml (--engine is for hardware sources)")
     if refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
-    from .viewer import block_listener, open_job_viewer
+    from ..recording.output import declare_output
+    from .viewer import block_listener, check_viewer_save, open_job_viewer
+
+    declare_output(out, "output")
+    if getattr(args, "process", False):
+        declare_output(processed_path(out), "processed output")
+    check_viewer_save(args)
 
     source = _make_source(args)
     extra = {} if args.source == "sim" else _engine_metadata(args, source)
@@ -227,7 +240,10 @@ def run_record(args: argparse.Namespace) -> int:
             if stopped is None:
                 live.finish()
                 derived.close()
-            else:
+            else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
+                from ..acquire.capture import mark_interrupted
+
+                mark_interrupted(derived, summary, {**source.recording_metadata(), **extra})
                 derived.abort()
     except BaseException:
         if derived is not None:
@@ -236,8 +252,8 @@ def run_record(args: argparse.Namespace) -> int:
         if kept:
             print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
         raise
-    if stopped is not None:  # the recorder kept the finished file under its incomplete name
-        out = incomplete_path(out)
+    if stopped is not None:  # the recorder kept the finished file under its incomplete name (or a numbered one)
+        out = summary.kept_path or incomplete_path(out)
     if live is not None:
         assert derived is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))

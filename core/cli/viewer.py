@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .options import add_command, add_input, add_output
+from .options import add_command, add_input, add_output, add_overwrite
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -50,7 +50,27 @@ def viewer_spec_from_args(args: argparse.Namespace) -> ViewerSpec:
     """The :class:`~crankpress.viz.stream.ViewerSpec` of parsed ``--viewer`` words (ValueError if bad)."""
     from ..viz.stream import ViewerSpec
 
-    return ViewerSpec.parse(getattr(args, "viewer", None) or ["none"])
+    spec = ViewerSpec.parse(getattr(args, "viewer", None) or ["none"])
+    return ViewerSpec(spec.mode, spec.target, overwrite=bool(getattr(args, "overwrite", False)))
+
+
+def check_viewer_save(args: argparse.Namespace) -> None:
+    """Refuse ``--viewer save FILE`` before the command starts, as any output is refused
+    (:func:`crankpress.recording.output.check_output`): FILE exists without ``--overwrite``
+    (a command without ``--overwrite`` never replaces it), is a file the command reads, a
+    special file, or one of the command's other outputs (:func:`~crankpress.recording.output.declare_output`)."""
+    from ..recording.output import OutputExistsError, check_other_output, check_output
+
+    spec = viewer_spec_from_args(args)
+    if spec.mode != "save" or spec.target is None:
+        return
+    check_other_output(spec.target, "--viewer save")
+    try:
+        check_output(spec.target, overwrite=spec.overwrite, what="a viewer file")
+    except FileExistsError:
+        again = "pass --overwrite" if hasattr(args, "overwrite") else "this command never overwrites a file"
+        raise OutputExistsError(f"--viewer save {spec.target}: the file exists; choose another name, or {again}") \
+            from None
 
 
 def viewer_from_args(args: argparse.Namespace, *, blueprint: rrb.Blueprint | None = None,
@@ -279,8 +299,12 @@ def add_view(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
-    add_input(p, "--model", expects="a model .json", help="model file: also show its reconstruction and errors")
+    from .model import model_files
+
+    add_input(p, "--model", expects="a model .json", names=model_files,
+              help="model file: also show its reconstruction and errors")
     add_output(p, "write the view to this .rrd file instead of a viewer")
+    add_overwrite(p)
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")
     p.add_argument("--adc-stride", type=int, default=1, metavar="N", help="log every N-th ADC sample (default 1)")
@@ -296,8 +320,8 @@ def run_view(args: argparse.Namespace) -> int:
             raise ValueError(f"-o must name a .rrd file, got {args.output}")
         from ..recording.output import check_output
 
-        check_output(args.output, inputs=(args.file, args.model), overwrite=True, what="a viewer file")
-        spec = ViewerSpec("save", str(args.output))
+        check_output(args.output, inputs=(args.file, args.model), overwrite=args.overwrite, what="a viewer file")
+        spec = ViewerSpec("save", str(args.output), overwrite=args.overwrite)
     else:
         spec = viewer_spec_from_args(args)
     summary = view_recording(args.file, spec, model=args.model, include_truth=args.truth,

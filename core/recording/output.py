@@ -3,20 +3,36 @@
 Every writer goes through :class:`AtomicOutput` (or the :func:`atomic_output` context
 manager around it):
 
-1. the output is refused if it is the same file as any input (``os.path.samefile`` when
-   both exist, resolved paths otherwise), and if it exists without ``overwrite``, before
-   anything is opened for writing;
+1. the output is refused, before anything is opened for writing, if it is the same file as
+   any file the command reads (``os.path.samefile`` when both exist, resolved paths
+   otherwise), if it exists and is not a regular file (a device, a FIFO, a socket: only
+   regular files are written, with and without ``overwrite``), and if it exists without
+   ``overwrite``;
 2. the data goes to a temporary file in the target folder, ``.NAME.<random>.partial``,
-   created exclusively (``O_EXCL``), so two writers never share one;
+   created exclusively (``O_EXCL``), so two writers never share one; a ``NAME`` too long
+   for the file system's name limit (``PC_NAME_MAX``) is cut in the temporary name only
+   (:func:`temp_name`);
 3. on success it is fsynced and renamed into place: without ``overwrite`` by a hard
    link (which fails if another writer finished first: exactly one of two concurrent
    writers succeeds), with ``overwrite`` by ``os.replace`` (the old file is replaced
-   only now, whole);
+   only now, whole, after the input check is made once more);
 4. on any failure (an exception, Ctrl-C) the temporary file is removed, or, for a live
    recording (``keep_partial_as``), kept under a name that says it is incomplete
    (``NAME.incomplete.mcap``): a failed command never leaves a file that looks complete.
 
 A process killed outright (SIGKILL, power loss) leaves only the temporary file.
+
+The files a command reads
+-------------------------
+"Any input" is the command's whole input set, not only the ``inputs`` a writer is handed:
+the front door declares, before the command starts, every file argument of the command
+(its ``add_input`` arguments, all files of a multi-file run) and the files those name
+(a model's weights, a mapping's edge files), with :func:`reading`; a reader that resolves
+a further file declares it with :func:`declare_input`. :func:`check_output` and every
+:class:`AtomicOutput` compare their path with that set and with their own ``inputs``, so
+no output (``-o``, ``--viewer save``, a secondary output) can replace a file the command
+reads; the outputs a command announces with :func:`declare_output` are refused as each
+other's (``--viewer save`` naming the command's ``-o``).
 
 Examples
 --------
@@ -41,11 +57,13 @@ import contextlib
 import errno
 import os
 import secrets
+import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["OutputExistsError", "OutputIsInputError", "AtomicOutput", "atomic_output", "atomic_outputs",
-           "check_output", "incomplete_path"]
+__all__ = ["OutputExistsError", "OutputIsInputError", "NotARegularFileError", "AtomicOutput", "atomic_output",
+           "atomic_outputs", "check_output", "check_other_output", "declare_input", "declare_output",
+           "command_inputs", "incomplete_path", "not_regular", "reading", "temp_name"]
 
 
 class OutputExistsError(FileExistsError):
@@ -54,6 +72,80 @@ class OutputExistsError(FileExistsError):
 
 class OutputIsInputError(ValueError):
     """The output is the same file as one of the command's inputs."""
+
+
+class NotARegularFileError(ValueError):
+    """The output exists and is a device, a FIFO or a socket: crankpress writes only regular files."""
+
+
+#: The running command's input set (module doc, "The files a command reads").
+_INPUTS: list[Path] = []
+#: The outputs the running command announced (:func:`declare_output`), as ``(path, what)``.
+_OUTPUTS: list[tuple[Path, str]] = []
+
+
+@contextlib.contextmanager
+def reading(paths: Iterable[str | Path | None] = ()) -> Iterator[None]:
+    """The scope of one command: its input set is ``paths`` (more may be declared inside),
+    and is emptied again on exit, with the announced outputs."""
+    saved = list(_INPUTS), list(_OUTPUTS)
+    _INPUTS[:] = []
+    _OUTPUTS[:] = []
+    declare_input(*paths)
+    try:
+        yield
+    finally:
+        _INPUTS[:], _OUTPUTS[:] = saved
+
+
+def declare_input(*paths: str | Path | None) -> None:
+    """Add files the running command reads to its input set (``None`` is skipped)."""
+    for p in paths:
+        if p is not None and Path(p) not in _INPUTS:
+            _INPUTS.append(Path(p))
+
+
+def command_inputs() -> tuple[Path, ...]:
+    """The running command's input set (empty outside :func:`reading`)."""
+    return tuple(_INPUTS)
+
+
+def declare_output(path: str | Path, what: str) -> None:
+    """Announce an output of the running command (its ``-o``, a companion file), so that
+    another of its outputs (``--viewer save``) naming the same file is refused."""
+    _OUTPUTS.append((Path(path), what))
+
+
+def not_regular(path: str | Path) -> str | None:
+    """What ``path`` is when it exists and is neither a regular file nor a folder ("a FIFO",
+    "a device", "a socket"; symbolic links followed), else None. Opens nothing."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "a socket" if stat.S_ISSOCK(mode) else "not a regular file"
+
+
+def temp_name(name: str, token: str, *, hidden: bool, name_max: int = 255) -> str:
+    """The temporary file's name for output ``name``: ``[.]NAME.<token>.partial``, with ``NAME``
+    cut from the end so that the whole fits ``name_max`` characters (the folder's
+    ``PC_NAME_MAX``); it keeps the start of the name, the token keeps it unique."""
+    dot = "." if hidden else ""
+    room = name_max - len(dot) - len(token) - len("..partial")
+    return f"{dot}{name[:max(room, 1)]}.{token}.partial"
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):  # no pathconf (Windows), or no limit reported
+        return 255
 
 
 def incomplete_path(path: str | Path) -> Path:
@@ -71,7 +163,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
                  what: str = "an output") -> Path:
-    """Refuse ``path`` if it is one of ``inputs``, or exists without ``overwrite``; returns it as a Path.
+    """Refuse ``path`` if it is one of ``inputs`` or of the command's input set, not a regular
+    file, or exists without ``overwrite``; returns it as a Path.
 
     Raises
     ------
@@ -79,20 +172,38 @@ def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwri
         ``path`` is the same file as an input (refused with and without ``overwrite``).
     OutputExistsError
         ``path`` exists and not ``overwrite``.
+    NotARegularFileError
+        ``path`` is a device, a FIFO or a socket (refused with and without ``overwrite``).
     IsADirectoryError
         ``path`` is a directory.
     """
     path = Path(path)
-    for inp in inputs:
-        if inp is not None and _same_file(path, Path(inp)):
-            raise OutputIsInputError(f"output {path} is the input {inp}; choose another output name "
-                                     "(crankpress never writes over its input, even with --overwrite)")
+    _refuse_inputs(path, inputs)
+    kind = not_regular(path)
+    if kind is not None:
+        raise NotARegularFileError(f"output {path} is {kind}, not a regular file; crankpress writes only regular "
+                                   "files (choose a file name, with and without --overwrite)")
     if path.is_dir():
         raise IsADirectoryError(f"output {path} is a directory; name a file")
     if path.exists() and not overwrite:
         raise OutputExistsError(f"{path} exists; crankpress never overwrites {what} "
                                 "(choose another -o name, or pass --overwrite)")
     return path
+
+
+def _refuse_inputs(path: Path, inputs: Iterable[str | Path | None]) -> None:
+    for inp in (*inputs, *_INPUTS):
+        if inp is not None and _same_file(path, Path(inp)):
+            raise OutputIsInputError(f"output {path} is the input {inp}; choose another output name "
+                                     "(crankpress never writes over a file it reads, even with --overwrite)")
+
+
+def check_other_output(path: str | Path, what: str) -> None:
+    """Refuse ``path`` (``what``: "--viewer save") when it is an output the command announced
+    with :func:`declare_output`."""
+    for out, out_what in _OUTPUTS:
+        if _same_file(Path(path), out):
+            raise OutputIsInputError(f"{what} {path} is the command's {out_what} {out}; name another file")
 
 
 class AtomicOutput:
@@ -117,7 +228,8 @@ class AtomicOutput:
 
     def __init__(self, path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
                  keep_partial_as: str | Path | None = None, what: str = "an output") -> None:
-        self.path = check_output(path, inputs=inputs, overwrite=overwrite, what=what)
+        self.inputs = tuple(inputs)
+        self.path = check_output(path, inputs=self.inputs, overwrite=overwrite, what=what)
         self.overwrite = overwrite
         self.keep_partial_as = Path(keep_partial_as) if keep_partial_as is not None else None
         self.what = what
@@ -129,9 +241,10 @@ class AtomicOutput:
         """Create the temporary file exclusively (the folder too, if missing); returns its path."""
         folder = self.path.parent
         folder.mkdir(parents=True, exist_ok=True)
-        hidden = "" if self.keep_partial_as is not None else "."  # a live recording's is found after a kill
+        hidden = self.keep_partial_as is None  # a live recording's is found after a kill
+        name_max = _name_max(folder)
         while True:
-            tmp = folder / f"{hidden}{self.path.name}.{secrets.token_hex(4)}.partial"
+            tmp = folder / temp_name(self.path.name, secrets.token_hex(4), hidden=hidden, name_max=name_max)
             try:
                 fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
             except FileExistsError:
@@ -156,6 +269,9 @@ class AtomicOutput:
             finally:
                 os.close(fd)
             if self.overwrite:
+                _refuse_inputs(self.path, self.inputs)  # a file declared read since the check
+                if not_regular(self.path) is not None:
+                    check_output(self.path, overwrite=True, what=self.what)
                 os.replace(tmp, self.path)
             else:
                 self._link_new(tmp, self.path)
