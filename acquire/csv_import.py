@@ -88,6 +88,14 @@ class CsvSource(MappedFileSource):
                Option("--allow-outside-paths", bool, "read the files a mapping's file = entries name even outside "
                       "the data file's and the mapping's folders (refused by default)", False))
 
+    @classmethod
+    def from_options(cls, path: str | Path, *, mapping: str | Path | None = None, block_s: float = 0.1,
+                     allow_outside_paths: bool = False) -> CsvSource:
+        """The source of ``path``; ``mapping`` (``--map``) is required."""
+        src = super().from_options(path, mapping=mapping, block_s=block_s, allow_outside_paths=allow_outside_paths)
+        assert isinstance(src, CsvSource)
+        return src
+
     def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1,
                  allow_outside_paths: bool = False) -> None:
         self.path = Path(path)

@@ -366,9 +366,6 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
 
             if spec.target is None:
                 raise ValueError("--viewer save needs a file name, e.g. --viewer save run.rrd")
-            from ..recording.output import check_other_output
-
-            check_other_output(spec.target, "--viewer save")
             output = AtomicOutput(spec.target, overwrite=spec.overwrite, what="a viewer file")
             if not output.path.parent.is_dir():  # a viewer never makes folders
                 raise FileNotFoundError(f"folder {output.path.parent} does not exist")

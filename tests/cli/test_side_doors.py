@@ -290,7 +290,10 @@ def test_interrupted_record_process_marks_both_files_and_names_the_kept_one(tmp_
     proc = subprocess.Popen([sys.executable, "-m", "crankpress", "record", "--cycles", "2000", "--process",
                              "-o", str(out), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not any(p.stat().st_size > 300_000 for p in tmp_path.glob("x.mcap.*.partial")):
+    def writing() -> bool:
+        return any(p.stat().st_size > 300_000 for p in tmp_path.glob("x.mcap.*.partial"))
+
+    while time.monotonic() < deadline and not writing():
         time.sleep(0.1)
     assert proc.poll() is None, proc.communicate()
     os.kill(proc.pid, signal.SIGTERM)
