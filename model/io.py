@@ -47,7 +47,7 @@ import numpy as np
 
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
-from crankpress.recording.output import atomic_outputs, declare_input
+from crankpress.recording.output import atomic_outputs
 
 if TYPE_CHECKING:
     from crankpress.model.estimator import Estimator
@@ -137,12 +137,11 @@ def write_document(path: PathLike, doc: Mapping[str, Any], *, inputs: Inputs = (
 
 def _own_weights(json_path: Path, name: str) -> Path:
     """The weights file ``name`` beside ``json_path``, refused when it is a link to a file outside
-    the model's folder; declared as read (no output of the command may replace it)."""
+    the model's folder."""
     npz_path = json_path.with_name(name)
     if npz_path.is_symlink() and npz_path.resolve().parent != json_path.resolve().parent:
         raise ModelFileError(f"{json_path}: weights_file {name!r} is a link to {npz_path.resolve()}, outside the "
                              f"model's folder; copy the weights into {json_path.parent} as {name}")
-    declare_input(npz_path)
     return npz_path
 
 

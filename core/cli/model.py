@@ -385,11 +385,23 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def model_files(path: Path) -> list[Path]:
-    """The files of the model bundle ``path`` (its JSON) besides it that exist: weights, baselines,
-    curves (:func:`~crankpress.model.io.bundle_paths`); they are read with it."""
+    """The files the model ``path`` (its JSON) is read with: the bundle's other files that exist
+    (weights, baselines, curves: :func:`~crankpress.model.io.bundle_paths`) and the weights each
+    JSON names (``weights_file``). Best effort: a file that cannot be read adds nothing (reading
+    the model reports it)."""
+    import json
+
     from ..model.io import bundle_paths
 
-    return [p for p in bundle_paths(path) if p.exists() and p != path]
+    files = [p for p in bundle_paths(path) if p.exists() and p != path]
+    for doc in [path, *(p for p in files if p.suffix == ".json")]:
+        try:
+            name = json.loads(doc.read_text(encoding="utf-8")).get("weights_file")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if isinstance(name, str) and name and Path(name).name == name and doc.with_name(name) not in files:
+            files.append(doc.with_name(name))
+    return files
 
 
 def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:

@@ -25,10 +25,11 @@ A process killed outright (SIGKILL, power loss) leaves only the temporary file.
 The files a command reads
 -------------------------
 "Any input" is the command's whole input set, not only the ``inputs`` a writer is handed:
-the front door declares, before the command starts, every file argument of the command
-(its ``add_input`` arguments, all files of a multi-file run) and the files those name
-(a model's weights, a mapping's edge files), with :func:`reading`; a reader that resolves
-a further file declares it with :func:`declare_input`. :func:`check_output` and every
+the front door (``crankpress.cli.main``) declares, before the command starts, every file
+argument of the command (its ``add_input`` arguments, a source's file options, all files of
+a multi-file run) and the files those name (a model's weights and bundle files), with
+:func:`reading`; a reader that resolves a further file (a mapping's ``file =`` entries)
+declares it with :func:`declare_input` before the command's output is opened. :func:`check_output` and every
 :class:`AtomicOutput` compare their path with that set and with their own ``inputs``, so
 no output (``-o``, ``--viewer save``, a secondary output) can replace a file the command
 reads; the outputs a command announces with :func:`declare_output` are refused as each
@@ -82,24 +83,32 @@ class NotARegularFileError(ValueError):
 _INPUTS: list[Path] = []
 #: The outputs the running command announced (:func:`declare_output`), as ``(path, what)``.
 _OUTPUTS: list[tuple[Path, str]] = []
+#: How many :func:`reading` scopes are open (0: a library call, no input set is kept).
+_SCOPES = 0
 
 
 @contextlib.contextmanager
 def reading(paths: Iterable[str | Path | None] = ()) -> Iterator[None]:
     """The scope of one command: its input set is ``paths`` (more may be declared inside),
     and is emptied again on exit, with the announced outputs."""
+    global _SCOPES
     saved = list(_INPUTS), list(_OUTPUTS)
     _INPUTS[:] = []
     _OUTPUTS[:] = []
+    _SCOPES += 1
     declare_input(*paths)
     try:
         yield
     finally:
+        _SCOPES -= 1
         _INPUTS[:], _OUTPUTS[:] = saved
 
 
 def declare_input(*paths: str | Path | None) -> None:
-    """Add files the running command reads to its input set (``None`` is skipped)."""
+    """Add files the running command reads to its input set (``None`` is skipped; outside
+    :func:`reading`, a library call, nothing is kept)."""
+    if not _SCOPES:
+        return
     for p in paths:
         if p is not None and Path(p) not in _INPUTS:
             _INPUTS.append(Path(p))
@@ -112,7 +121,10 @@ def command_inputs() -> tuple[Path, ...]:
 
 def declare_output(path: str | Path, what: str) -> None:
     """Announce an output of the running command (its ``-o``, a companion file), so that
-    another of its outputs (``--viewer save``) naming the same file is refused."""
+    another of its outputs (``--viewer save``) naming the same file is refused (inside
+    :func:`reading` only)."""
+    if not _SCOPES:
+        return
     _OUTPUTS.append((Path(path), what))
 
 
