@@ -36,7 +36,7 @@ import heapq
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -90,9 +90,10 @@ class CsvSource(MappedFileSource):
 
     @classmethod
     def from_options(cls, path: str | Path, *, mapping: str | Path | None = None, block_s: float = 0.1,
-                     allow_outside_paths: bool = False) -> CsvSource:
+                     allow_outside_paths: bool = False, **options: Any) -> CsvSource:
         """The source of ``path``; ``mapping`` (``--map``) is required."""
-        src = super().from_options(path, mapping=mapping, block_s=block_s, allow_outside_paths=allow_outside_paths)
+        src = super().from_options(path, mapping=mapping, block_s=block_s, allow_outside_paths=allow_outside_paths,
+                                   **options)
         assert isinstance(src, CsvSource)
         return src
 

@@ -161,7 +161,7 @@ class ImportMap:
 class MappedFileSource(Source):
     """Base of the file sources read through a mapping file (TDMS, CSV): their shared options."""
 
-    options = (
+    options: tuple[Option, ...] = (
         Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
                dest="mapping"),
         Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
