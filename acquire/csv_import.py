@@ -36,7 +36,7 @@ import heapq
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,7 +56,7 @@ from .import_map import (
     stated_wheel,
 )
 from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
-from .sources import SourceError
+from .sources import Option, SourceError
 from .text_table import TextTable
 
 if TYPE_CHECKING:
@@ -84,8 +84,23 @@ class CsvSource(MappedFileSource):
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv", "sensors")
 
-    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1) -> None:
+    options = (*MappedFileSource.options,
+               Option("--allow-outside-paths", bool, "read the files a mapping's file = entries name even outside "
+                      "the data file's and the mapping's folders (refused by default)", False))
+
+    @classmethod
+    def from_options(cls, path: str | Path, *, mapping: str | Path | None = None, block_s: float = 0.1,
+                     allow_outside_paths: bool = False, **options: Any) -> CsvSource:
+        """The source of ``path``; ``mapping`` (``--map``) is required."""
+        src = super().from_options(path, mapping=mapping, block_s=block_s, allow_outside_paths=allow_outside_paths,
+                                   **options)
+        assert isinstance(src, CsvSource)
+        return src
+
+    def __init__(self, path: str | Path, mapping: str | Path | ImportMap, *, block_s: float = 0.1,
+                 allow_outside_paths: bool = False) -> None:
         self.path = Path(path)
+        self.allow_outside_paths = allow_outside_paths
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
         self.map = mapping if isinstance(mapping, ImportMap) else load_map(mapping)
@@ -133,10 +148,10 @@ class CsvSource(MappedFileSource):
                          skip_rows=c.get("skip_rows", 0), chunk_bytes=c.get("chunk_bytes", 1 << 20))
 
     def _edge_table(self, name: str, t: dict) -> TextTable:
-        p = Path(t["file"])
-        p = p if p.is_absolute() else self.path.parent / p
+        p = self.map.named_file(f"edges.{name}", t["file"], self.path.parent, allow_outside=self.allow_outside_paths)
         if not p.is_file():
-            raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: no such file {p}")
+            what = "not a regular file" if p.exists() else "no such file"
+            raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: {what} {p}")
         table = self._table(p)
         table.index(t["column"], f"edges.{name}")
         if self.time_column is None:
