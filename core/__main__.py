@@ -1,5 +1,23 @@
-"""``python -m crankpress``: the same as the ``crankpress`` command."""
+"""``python -m crankpress`` and the ``crankpress`` command (:func:`run`): :func:`crankpress.cli.main`.
 
-from crankpress.cli import main
+Before anything else is imported, SIGINT, SIGTERM and SIGHUP are held (blocked, so a signal
+waits instead of raising KeyboardInterrupt inside an import); ``main`` releases them once
+its handlers are in place (:func:`crankpress.cli.signals.command_signals`), so a signal at
+any moment ends the command with one line and status 130, never a traceback.
+"""
 
-raise SystemExit(main())
+import _signal  # built into the interpreter: no file to find, so the signals are held from the first microsecond
+
+if hasattr(_signal, "pthread_sigmask"):
+    _signal.pthread_sigmask(_signal.SIG_BLOCK, {_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP})
+
+from crankpress.cli import main  # noqa: E402  (after the signals are held)
+
+
+def run() -> int:
+    """The ``crankpress`` command: :func:`~crankpress.cli.main` on the process's command line."""
+    return main()
+
+
+if __name__ == "__main__":
+    raise SystemExit(run())

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 
-from .. import __version__
+from .signals import INTERRUPTED_STATUS, command_signals, interrupted_line, signal_name_of
+
+TYPE_CHECKING = False  # typing (~5 ms) and argparse (~7 ms) wait until main's signal handlers are in place
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Sequence
+
 
 DESCRIPTION = """\
 crankpress - acquisition, processing and cylinder-pressure reconstruction for engine
@@ -26,6 +30,8 @@ typical session (docs/tutorial.md walks through it):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
+    import argparse
+
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
@@ -38,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    from .. import __version__
+
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
@@ -51,28 +59,106 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit status of an error crankpress names: bad input, a refused option, a damaged file.
+ERROR_STATUS = 2
+
+#: Exit status of an internal error: an exception crankpress did not raise on purpose (a bug
+#: to report, with the ``--debug`` traceback).
+INTERNAL_ERROR_STATUS = 3
+
+#: Exceptions of the parsers of text formats crankpress reads (TOML, JSON, text encodings):
+#: the file is malformed, which is the user's input to fix, not a bug.
+_DECODE_ERRORS = ("TOMLDecodeError", "JSONDecodeError", "UnicodeDecodeError")
+
+
+def is_own_error(exc: BaseException) -> bool:
+    """Whether ``exc`` says what is wrong with the input in crankpress's words (or the
+    system's, for a file): an error class of crankpress, an OSError, a malformed TOML/JSON
+    or text file, or a ValueError raised by a ``raise`` statement in crankpress's own code.
+
+    Anything else (an IndexError, a ValueError from inside numpy, ``int(nan)``, an unpacking
+    that did not fit) is an internal error: crankpress did not check what it should have.
+    """
+    if isinstance(exc, OSError) or type(exc).__module__.startswith("crankpress"):
+        return True
+    if type(exc).__name__ in _DECODE_ERRORS:
+        return True
+    if type(exc) is ValueError and exc.__traceback__ is not None:
+        import linecache
+        import re
+
+        tb = exc.__traceback__
+        while tb.tb_next is not None:
+            tb = tb.tb_next
+        module = tb.tb_frame.f_globals.get("__name__", "")
+        line = linecache.getline(tb.tb_frame.f_code.co_filename, tb.tb_lineno)
+        return module.split(".")[0] == "crankpress" and re.search(r"\braise\b", line) is not None
+    return False
+
+
 def error_line(exc: BaseException) -> str:
     """``exc`` as the one line after ``error:``: the file or option first, then what is wrong.
 
-    crankpress's own errors name their file already; an OSError gets its file name put
-    first; anything else is shown with its type (the file is added by the caller's context).
+    crankpress's own errors (:func:`is_own_error`) name their file already; an OSError gets
+    its file name put first. Running out of memory, nesting too deep for Python's stack and
+    arithmetic that overflowed are said in words (the input and its options are to blame;
+    ``main`` names the input). Anything else is an internal error, shown with its type
+    (``main`` adds what the command was doing).
     """
     if isinstance(exc, OSError) and exc.filename is not None:
         text = f"{exc.filename}: {exc.strerror or exc}"
-    else:
+    elif is_own_error(exc):
         text = str(exc) or type(exc).__name__
-        if not type(exc).__module__.startswith("crankpress") and type(exc) is not ValueError:
-            text = f"{type(exc).__name__}: {text}"
+    elif isinstance(exc, MemoryError):
+        text = ("not enough memory for this input with these options; use smaller sizes "
+                "(chunk sizes, cycles, neurons) or a shorter input")
+    elif isinstance(exc, RecursionError):
+        text = "nested too deeply to be read (lists or tables within each other)"
+    elif isinstance(exc, ArithmeticError):
+        what = {ZeroDivisionError: "divided by zero", OverflowError: "overflowed"}.get(type(exc), "failed")
+        text = f"the arithmetic {what}: a number in the input or the options is out of range; check their values"
+    else:
+        text = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
     return " ".join(text.split())
+
+
+def is_internal_error(exc: BaseException) -> bool:
+    """Whether ``exc`` ends a command as an internal error (:data:`INTERNAL_ERROR_STATUS`),
+    see :func:`error_line`."""
+    return not (is_own_error(exc) or isinstance(exc, (MemoryError, RecursionError, ArithmeticError)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status.
 
     Every error ends as one line ``error: <file or option>: <what is wrong>`` on stderr and
-    exit status 2 (``--debug`` prints the traceback first); Ctrl-C, SIGTERM and SIGHUP
-    during a recording end it with status 130.
+    exit status 2; an exception crankpress did not expect as ``error: internal error in
+    crankpress COMMAND ...`` and status 3 (``--debug`` prints the traceback first). SIGINT,
+    SIGTERM and SIGHUP end any command, at any moment from this function's first line, with
+    one line ``interrupted`` and status 130 (a recording: its file kept, see
+    :mod:`crankpress.cli.signals`). ``argv`` None: the process's own command line (signals
+    are ignored once the command has returned, while the process exits); a list: a call from
+    Python, whose signal handlers are put back on return.
     """
+    previous = command_signals("start")  # before any slow import: a signal now ends at once
+    status = INTERRUPTED_STATUS
+    try:
+        status = _run(argv)
+    except KeyboardInterrupt as exc:
+        print(interrupted_line(signal_name_of(exc)), file=sys.stderr)
+    except Exception as exc:  # before the command ran (an import, the parser): still one line
+        print(f"error: internal error in crankpress: {error_line(exc)}; please report it", file=sys.stderr)
+        status = INTERNAL_ERROR_STATUS
+    finally:
+        if argv is None:
+            command_signals("done")
+        else:
+            command_signals("restore", previous)
+    return status
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    """:func:`main` under its signal handlers: parse, run the command, report an error."""
     import traceback
 
     from .options import check_inputs, input_arguments
@@ -81,13 +167,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()
-        return 2
+        return ERROR_STATUS
+    command_signals("work")  # from here a signal raises KeyboardInterrupt: outputs are cleaned up
     try:
         check_inputs(parser, args)
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()
         return 0
@@ -96,8 +180,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         line = error_line(exc)
         paths = [str(p) for _, p, _ in input_arguments(parser, args)]
+        if is_internal_error(exc):
+            on = f" on {', '.join(paths)}" if paths else ""
+            print(f"error: internal error in crankpress {args.command}{on}: {line}; please report it "
+                  "with the output of the same command with --debug", file=sys.stderr)
+            return INTERNAL_ERROR_STATUS
         named = [v for v in vars(args).values() if isinstance(v, Path) and (str(v) in line or v.name in line)]
         if paths and not line.startswith("-") and not named:
             line = f"{', '.join(paths)}: {line}"  # an error from deep inside: name what was being read
         print(f"error: {line}", file=sys.stderr)
-        return 2
+        return ERROR_STATUS

@@ -1,20 +1,103 @@
-"""How a recording command ends on a signal: SIGINT, SIGTERM and SIGHUP finish the file like
-Ctrl-C (through :func:`crankpress.acquire.capture.request_stop`), a second signal stops at once."""
+"""How a command ends on a signal. Any command: SIGINT, SIGTERM and SIGHUP end it with one
+line ``interrupted`` and status 130, never a traceback (:func:`command_signals`). A recording:
+they finish the file like Ctrl-C (through :func:`crankpress.acquire.capture.request_stop`), a
+second signal stops at once.
+
+This module imports at its top only what Python has loaded at start-up, and ``signal``:
+``main`` installs its handlers before any other import (numba, numpy take a second), so a
+signal in the first second is handled too."""
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
-import threading
-from collections.abc import Iterator
 from pathlib import Path
-from types import FrameType
-from typing import TYPE_CHECKING, Any
 
+TYPE_CHECKING = False  # typing itself costs ~5 ms of the start-up
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+    from types import FrameType
+    from typing import Any
+
     from ..acquire.capture import RecordSummary
     from ..acquire.sources import Source
+
+
+#: Exit status of a command ended by a signal (all alike: 128 + SIGINT, as a shell reports Ctrl-C).
+INTERRUPTED_STATUS = 130
+
+#: The signals that end a command like Ctrl-C (those the platform has).
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+#: The signal raised as KeyboardInterrupt in the running command (at most one per command).
+_raised: list[str] = []
+
+
+def interrupted_line(signal_name: str | None) -> str:
+    """The stderr line of a command ended by ``signal_name``: ``interrupted`` (Ctrl-C) or
+    ``interrupted by SIGTERM``."""
+    return "interrupted" if signal_name in (None, "SIGINT") else f"interrupted by {signal_name}"
+
+
+def signal_name_of(exc: KeyboardInterrupt) -> str:
+    """Which signal ``exc`` stands for: its ``signal_name``, the name it was raised with by
+    :func:`command_signals`, else SIGINT (Python's own Ctrl-C)."""
+    name = getattr(exc, "signal_name", None) or (exc.args[0] if exc.args else None)
+    return name if isinstance(name, str) and name.startswith("SIG") else "SIGINT"
+
+
+def _stop_at_once(signum: int, frame: FrameType | None) -> None:
+    """End the process now: the ``interrupted`` line, status 130, nothing raised (a
+    KeyboardInterrupt raised inside an import or at exit would print a traceback)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    with contextlib.suppress(OSError):
+        os.write(2, (interrupted_line(signal.Signals(signum).name) + "\n").encode())
+    os._exit(INTERRUPTED_STATUS)
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    """The first signal raises KeyboardInterrupt (named after the signal), so that the
+    command removes its unfinished outputs on the way out; a second one ends at once."""
+    if _raised:
+        _stop_at_once(signum, frame)
+    _raised.append(signal.Signals(signum).name)
+    raise KeyboardInterrupt(_raised[0])
+
+
+def _install(handler: Any) -> dict[int, Any]:
+    """``handler`` for every stop signal; returns the previous handlers (none outside the
+    main thread, where Python does not let a handler be set)."""
+    try:
+        return {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    except ValueError:  # not the main thread
+        return {}
+
+
+def command_signals(phase: str, previous: dict[int, Any] | None = None) -> dict[int, Any]:
+    """Set what a stop signal does in ``phase`` of a command; returns the handlers it replaced.
+
+    ``"start"`` (imports, option parsing: nothing to clean up): end at once with
+    ``interrupted`` and status 130; the signals :mod:`crankpress.__main__` held are released
+    (one that came meanwhile is handled now). ``"work"``: raise KeyboardInterrupt once (the command's
+    ``finally`` blocks remove unfinished outputs; ``main`` prints the line), a second signal
+    ends at once. ``"done"`` (the process is exiting with its status): ignored.
+    ``"restore"``: put ``previous`` back (``main`` called from Python, e.g. a test).
+    """
+    if phase == "restore":
+        for s, h in (previous or {}).items():  # empty outside the main thread
+            signal.signal(s, h)
+        return {}
+    if phase == "work":
+        _raised.clear()
+    handlers = {"start": _stop_at_once, "work": _interrupt, "done": signal.SIG_IGN}
+    replaced = _install(handlers[phase])
+    if phase == "start" and hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # held by crankpress.__main__ until now
+    return replaced
 
 
 @contextlib.contextmanager
@@ -25,6 +108,8 @@ def signals_end_recording() -> Iterator[None]:
     in hand (:func:`~crankpress.acquire.capture.request_stop`), so the writer is never cut
     mid-chunk; a second one raises :class:`~crankpress.acquire.capture.StopRecording` at
     once (a source that hangs). The previous handlers are restored on exit."""
+    import threading
+
     from ..acquire.capture import StopRecording, clear_stop_request, request_stop
 
     if threading.current_thread() is not threading.main_thread():

@@ -1,0 +1,86 @@
+"""A signal at any moment of a command, also while its imports run: one line, status 130, no traceback."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import crankpress
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.testbed import SimTestBed
+
+#: The repository: a traceback through none of its files came before crankpress's first line ran.
+REPO = Path(crankpress.__file__).resolve().parents[1]
+
+#: 20 delays after the start, spread over the imports (numba, numpy: the first ~1 s) and the work.
+DELAYS_S = np.round(np.linspace(0.05, 1.0, 20), 3)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    d = tmp_path_factory.mktemp("early")
+    record(SimTestBed(speed_rpm=1500, load_nm=8, cycles=30, seed=3), d / "r.mcap", progress=False)
+    return d / "r.mcap"
+
+
+def _before_crankpress(status: int, stderr: str, sig: signal.Signals) -> bool:
+    """Whether the signal came while Python itself started (the interpreter, its site module and
+    .pth files such as an editable install's finder, runpy finding the package: ~50 ms on an idle
+    machine, more on a loaded one), before any line of crankpress could run: SIGTERM's default
+    action (no output), or Python's KeyboardInterrupt traceback through no file of the repository."""
+    if status == -sig and not stderr:
+        return True
+    files = re.findall(r'File "([^"]+)"', stderr)
+    return ("KeyboardInterrupt" in stderr and bool(files)
+            and not any(_ours(f) for f in files if not f.startswith("<")))
+
+
+def _ours(file: str) -> bool:
+    """A file of crankpress's source (the repository, not the environment installed inside it)."""
+    path = Path(file).resolve()
+    return path.is_relative_to(REPO) and not path.is_relative_to(Path(sys.prefix).resolve())
+
+
+def _signalled(argv: list[str], sig: signal.Signals, delay_s: float) -> tuple[int, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "crankpress", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(delay_s)
+    if proc.poll() is None:
+        os.kill(proc.pid, sig)
+    _, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_at_any_early_moment_ends_in_one_line(recording, tmp_path, sig):
+    seen = set()
+    for i, delay_s in enumerate(DELAYS_S):
+        out = tmp_path / f"p{i}.mcap"
+        status, stderr = _signalled(["process", str(recording), "-o", str(out), "-q"], sig, float(delay_s))
+        if _before_crankpress(status, stderr, sig):
+            assert delay_s <= 0.3, (delay_s, status, stderr)  # Python's start-up, even on a loaded machine
+            continue
+        assert "Traceback" not in stderr and "Error" not in stderr, (delay_s, stderr)
+        assert status in (130, 0), (delay_s, status, stderr)
+        if status == 130:
+            want = "interrupted" if sig == signal.SIGINT else "interrupted by SIGTERM"
+            assert stderr.strip().splitlines()[-1] == want, (delay_s, stderr)
+            assert not out.exists() and not list(tmp_path.glob(f"p{i}.mcap*")), (delay_s, stderr)
+        seen.add(status)
+    assert 130 in seen  # the delays reach into the command, not only after it
+
+
+def test_interrupted_from_python_restores_the_handlers(tmp_path):
+    """``main([...])`` from Python (a test, a notebook) leaves the caller's handlers as they were."""
+    from crankpress.cli import main
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    assert main(["sim-config", "-o", str(tmp_path / "s.toml")]) == 0
+    assert {s: signal.getsignal(s) for s in before} == before
