@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..conventions import CYCLE_DEG
+from ..documents import loads_toml
 from ..engine_description import EngineDescription
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
@@ -91,7 +92,7 @@ def _read_toml(path: str | Path) -> tuple[dict, str]:
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"mapping {path}: {exc}") from exc
     try:
-        return tomllib.loads(text), text
+        return loads_toml(text), text
     except tomllib.TOMLDecodeError as exc:
         raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
 

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..documents import loads_toml
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
@@ -211,7 +212,7 @@ def load_map(path: str | Path) -> ImportMap:
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"mapping {path}: {exc}") from exc
     try:
-        data = tomllib.loads(text)
+        data = loads_toml(text)
     except tomllib.TOMLDecodeError as exc:
         raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
     for section in ("counters", "analog", "sampled", "edges", "csv"):

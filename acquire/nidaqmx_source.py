@@ -12,7 +12,6 @@ package or the NI driver is missing, :class:`NidaqmxSource` fails with one clear
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,14 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from ..documents import read_toml
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from ..recording.info import RecordingKind
 from .sources import Option, Source, SourceError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["CounterTaskConfig", "AnalogTaskConfig", "DaqmxConfig", "TaskStep", "plan_tasks",
            "apply_plan", "counter_block_from_read", "analog_block_from_read", "NidaqmxSource"]
@@ -75,8 +70,7 @@ class DaqmxConfig:
         naming it.
         """
         try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+            data = read_toml(path)
         except (OSError, ValueError) as exc:  # TOMLDecodeError and UnicodeDecodeError are ValueErrors
             raise SourceError(f"{path}: cannot read the NI-DAQmx configuration: {exc}") from exc
         if not data.get("counter") and not data.get("analog"):

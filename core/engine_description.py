@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from crankpress.conventions import CYCLE_DEG
+from crankpress.documents import loads_toml
 from crankpress.engine import EngineGeometry
 
 if sys.version_info >= (3, 11):
@@ -486,7 +487,7 @@ def load_engine(path: str | Path) -> EngineDescription:
     except (OSError, UnicodeDecodeError) as exc:
         raise EngineFileError(f"engine description {path}: {exc}") from None
     try:
-        data = tomllib.loads(text)
+        data = loads_toml(text)
     except tomllib.TOMLDecodeError as exc:
         raise EngineFileError(f"engine description {path}: not valid TOML: {exc}") from None
     return EngineDescription.from_tables(data, str(path))

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from crankpress.documents import loads_json
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 from crankpress.recording.output import atomic_outputs
@@ -145,7 +146,7 @@ def read_document(path: PathLike) -> dict[str, Any]:
     """
     json_path, _ = _paths(path)
     try:
-        doc = json.loads(json_path.read_text(encoding="utf-8"))
+        doc = loads_json(json_path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ModelFileError(f"{json_path}: cannot read model file ({exc.strerror or exc})") from exc
     except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
@@ -377,7 +378,7 @@ def load_bundle_files(path: PathLike) -> tuple[dict[EstimatorKind | str, Estimat
     kinds = estimator_kinds()
     base_path = _with(stem, BASELINES_SUFFIX + ".json")
     try:
-        shared = json.loads(base_path.read_text()) if base_path.exists() else {}
+        shared = loads_json(base_path.read_text()) if base_path.exists() else {}
     except (OSError, ValueError) as exc:
         raise ModelFileError(f"{base_path}: cannot read the bundle's baselines ({exc}); "
                              "expected the JSON written by `crankpress train` (or no file)") from exc
@@ -413,7 +414,7 @@ def load_bundle_files(path: PathLike) -> tuple[dict[EstimatorKind | str, Estimat
                                      base_path, name)
     curves_path = _with(stem, CURVES_SUFFIX + ".json")
     try:
-        curves = json.loads(curves_path.read_text()) if curves_path.exists() else {}
+        curves = loads_json(curves_path.read_text()) if curves_path.exists() else {}
     except (OSError, ValueError) as exc:
         raise ModelFileError(f"{curves_path}: cannot read the training curves ({exc})") from exc
     inputs = shared.get("inputs") or None

@@ -21,6 +21,7 @@ import numpy as np
 import scipy.interpolate
 
 from .. import __version__
+from ..documents import loads_json
 from ..recording.blocks import CounterBlock
 from ..recording.output import atomic_output
 from .edges import CounterOrigin, counter_origin_from_metadata, edges_init, edges_step
@@ -83,7 +84,7 @@ def save_new(path: str | Path, text: str, what: str, inputs: Iterable[str | Path
 def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> dict:
     """Fields of tagged calibration JSON, checked for kind and version (tags removed)."""
     try:
-        d = json.loads(text)
+        d = loads_json(text)
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{origin}: not JSON ({exc}), expected a crankpress {what}") from exc
     if not isinstance(d, dict):

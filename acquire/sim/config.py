@@ -10,17 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from crankpress.documents import read_toml
 from crankpress.engine import EngineGeometry
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["SimConfig", "SimConfigError"]
 
@@ -344,8 +339,7 @@ class SimConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> SimConfig:
         """Read a TOML file of nested sections (see :meth:`to_toml`)."""
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = read_toml(path)
         return cls.from_dict(data, origin=str(path))
 
     def to_toml(self) -> str:

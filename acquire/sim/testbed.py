@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from crankpress.acquire.sim import sensors as sn
 from crankpress.acquire.sim.config import AdcConfig, SimConfig, SimConfigError
 from crankpress.acquire.sources import Option, Source, SourceError
 from crankpress.conventions import rpm_to_rad_s
+from crankpress.documents import read_toml
 from crankpress.recording.blocks import (
     AnalogBlock,
     AnalogChannel,
@@ -42,11 +42,6 @@ from crankpress.recording.blocks import (
     TruthPressure,
 )
 from crankpress.recording.info import RecordingKind
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["SimTestBed"]
 
@@ -590,8 +585,7 @@ class SimTestBed(Source):
 def _read_config(path: Path) -> SimConfig:
     """A simulator configuration file; unreadable, non-TOML or empty files are SourceErrors naming it."""
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = read_toml(path)
         if not data:
             raise SourceError(f"{path}: the simulator configuration is empty; "
                               "`crankpress sim-config -o FILE` writes a complete one")

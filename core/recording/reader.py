@@ -12,7 +12,6 @@ chunks that hold them; a file without a usable summary (cut off) is read as a st
 
 from __future__ import annotations
 
-import json
 import struct
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -41,6 +40,7 @@ from mcap.summary import Summary
 from zstandard import ZstdError
 
 from .. import FORMAT_VERSION
+from ..documents import loads_json
 from . import codec
 from .recorder import ROOT_METADATA, SECTION_PREFIX
 from .schema import PACKAGE
@@ -326,7 +326,7 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
                                 f"(keys {sorted(record.metadata)}); a crankpress section holds its JSON there"
                             )
                         try:
-                            metadata[section] = json.loads(record.metadata["json"])
+                            metadata[section] = loads_json(record.metadata["json"])
                         except ValueError as exc:
                             raise RecordingError(f"{path}: metadata record {record.name!r}: its 'json' entry "
                                                  f"is not JSON ({exc})") from None
@@ -396,7 +396,7 @@ def _final_sections(path: Path, known: dict[str, Any]) -> dict[str, Any]:
                 record = next(iter(StreamReader(f, skip_magic=True).records))
                 if not isinstance(record, Metadata):
                     raise ValueError(f"the metadata index points at a {type(record).__name__} record")
-                found[section] = json.loads(record.metadata["json"])
+                found[section] = loads_json(record.metadata["json"])
     except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
         raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc})") from exc
     return found
