@@ -37,6 +37,14 @@ def request_stop(signal_name: str) -> None:
         _stop_requested.append(signal_name)
 
 
+def raise_if_stop_requested() -> None:
+    """Raise :class:`StopRecording` if :func:`request_stop` was called: :func:`record` calls
+    it between blocks, and a source whose work between two blocks is long (the simulator's
+    pre-roll) calls it inside, so that the first signal ends the recording within a block's time."""
+    if _stop_requested:
+        raise StopRecording(_stop_requested[0])
+
+
 def clear_stop_request() -> None:
     """Forget a stop asked for by :func:`request_stop` (before and after a recording under
     signal handlers, so that one signal ends one recording)."""
@@ -162,7 +170,6 @@ def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list
         if target - shown >= 0.1:
             bar.update(target - shown)
             shown = target
-        if _stop_requested:
-            raise StopRecording(_stop_requested[0])
+        raise_if_stop_requested()
     if bar.total:
         bar.update(bar.total - shown)

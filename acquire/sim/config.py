@@ -245,8 +245,19 @@ class SimConfig:
     coast_down: CoastDownConfig = field(default_factory=CoastDownConfig)
 
     def __post_init__(self):
-        self.engine.geometry()  # validates geometry
+        for sec_name in _SECTIONS:  # every number finite and within its plausible range (_BOUNDS)
+            sec = getattr(self, sec_name)
+            for f in dataclasses.fields(sec):
+                _check_value(sec_name, f.name, getattr(sec, f.name))
         n = self.engine.n_cylinders
+        tdcs = self.engine.firing_tdc_deg
+        if len(tdcs) != n or not all(isinstance(v, (int, float)) and 0.0 <= v < 720.0 for v in tdcs):
+            raise SimConfigError(f"engine.firing_tdc_deg = {list(tdcs)}: need n_cylinders = {n} angles "
+                                 "in [0, 720) deg, one per cylinder")
+        try:
+            self.engine.geometry()
+        except ValueError as exc:  # the slider-crank's own checks (con-rod longer than the crank radius ...)
+            raise SimConfigError(f"[engine]: {exc}") from exc
         allowed = {f"p_cyl{i + 1}" for i in range(n)} | {"p_man"}
         for name in self.adc.channels:
             if name not in allowed:
@@ -254,25 +265,12 @@ class SimConfig:
                     f"adc.channels: unknown channel {name!r}; allowed: {sorted(allowed)}")
         if len(self.adc.channels) > 8:
             raise SimConfigError("adc.channels: the ADC has at most 8 channels")
-        if not 1.0e3 <= self.adc.sample_rate_hz <= 2.5e6:
-            raise SimConfigError("adc.sample_rate_hz must lie in [1e3, 2.5e6]")
-        if not -360.0 < self.encoder.index_angle_deg < 360.0:
-            raise SimConfigError("encoder.index_angle_deg must lie in (-360, 360) deg")
-        if not 0.0 <= self.encoder.error_rms_deg <= 0.1:
-            raise SimConfigError("encoder.error_rms_deg must lie in [0, 0.1]")
-        if not 0.0 <= self.counters.jitter_ns <= 1.0e5:
-            raise SimConfigError("counters.jitter_ns must lie in [0, 1e5] ns")
-        mot = self.motored
-        if not (0.2 <= mot.manifold_bar <= 3.0 and 200.0 <= mot.ivc_temperature_k <= 600.0
-                and 250.0 <= mot.wall_temperature_k <= 700.0 and mot.woschni_c1 > 0.0
-                and mot.heat_transfer_scale >= 0.0 and mot.blowby_area_mm2 >= 0.0
-                and 0.0 < mot.blowby_discharge_coefficient <= 1.0):
-            raise SimConfigError(
-                "[motored]: need 0.2 <= manifold_bar <= 3 bar, 200 <= ivc_temperature_k <= 600 K, "
-                "250 <= wall_temperature_k <= 700 K, woschni_c1 > 0, heat_transfer_scale >= 0, "
-                "blowby_area_mm2 >= 0 and 0 < blowby_discharge_coefficient <= 1")
         if self.counters.start_ticks >= 2**self.counters.bits:
             raise SimConfigError("counters.start_ticks must be < 2**bits (or -1)")
+        if self.gas_exchange.manifold_min_bar > self.gas_exchange.manifold_max_bar:
+            raise SimConfigError("gas_exchange.manifold_min_bar must not exceed manifold_max_bar")
+        if 2 * self.encoder.n_harmonics >= self.encoder.ppr:
+            raise SimConfigError("encoder.n_harmonics must be below ppr / 2 (the pattern has ppr marks)")
 
     # ---- derived coupling values ---------------------------------------------------
     def coupling_stiffness_nm_per_rad(self) -> float:
@@ -334,7 +332,10 @@ class SimConfig:
                         f"[{sec_name}]: {', '.join(fields)}")
                 kwargs[key] = _coerce(sec_name, key, value, fields[key].default)
             sections[sec_name] = sec_cls(**kwargs)
-        return cls(**sections)
+        try:
+            return cls(**sections)
+        except SimConfigError as exc:
+            raise SimConfigError(f"{origin}: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> SimConfig:
@@ -365,6 +366,107 @@ class SimConfig:
 #: Section name -> its dataclass, in the order of the fields of :class:`SimConfig` (the one
 #: list of sections; TOML files are written and checked in this order).
 _SECTIONS: dict[str, Any] = {f.name: f.default_factory for f in dataclasses.fields(SimConfig)}  # name -> class
+
+#: ``"section.key": (low, high, why)``: the plausible range of every number of the simulator's
+#: configuration, both ends included, with the argument for it. Values outside are refused
+#: on load (:class:`SimConfigError` naming the key), before a simulation that would produce
+#: nonsense or spin for minutes on it (a 79 m bore stalls the crank train in its pre-roll).
+#: Non-finite values are refused everywhere. Every numeric field has an entry (tested).
+_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "engine.bore_m": (0.02, 0.5, "bores of piston engines: 20 mm (model engines) to 500 mm (large diesels)"),
+    "engine.stroke_m": (0.02, 0.6, "strokes: 20 mm to 600 mm, as the bore"),
+    "engine.conrod_m": (0.03, 1.5, "con-rods are 1.5-2.5 strokes long"),
+    "engine.compression_ratio": (4.0, 30.0, "4 (supercharged two-strokes) to 30 (HCCI, diesels ~23)"),
+    "engine.n_cylinders": (1, 16, "1 to 16 cylinders on one crank"),
+    "engine.crankcase_pressure_bar": (0.5, 2.0, "the crankcase breathes to the atmosphere, +-1 bar"),
+    "combustion.soc_mean_deg": (-60.0, 30.0, "start of combustion: 60 deg before to 30 deg after firing TDC"),
+    "combustion.soc_sigma_deg": (0.0, 10.0, "cycle-to-cycle scatter of a running engine: a few deg"),
+    "combustion.duration_mean_deg": (5.0, 150.0, "burn durations: 5 (knock-like) to 150 deg (very lean)"),
+    "combustion.duration_sigma_deg": (0.0, 30.0, "scatter well below the duration itself"),
+    "combustion.duration_soc_correlation": (-1.0, 1.0, "a correlation coefficient"),
+    "combustion.energy_sigma_rel": (0.0, 0.5, "cycle energy scatter: 1-10 %, 50 % near misfire"),
+    "combustion.wiebe_a": (1.0, 10.0, "Wiebe efficiency parameter: 6.9 = 99.9 % burnt"),
+    "combustion.wiebe_m": (0.1, 5.0, "Wiebe shape: 0.5-3 in the literature"),
+    "combustion.polytropic_n": (1.0, 1.45, "between isothermal (1) and adiabatic air (1.4)"),
+    "combustion.heat_release_efficiency": (0.05, 1.0, "a fraction of the fuel energy"),
+    "combustion.lhv_j_per_kg": (1.0e7, 1.5e8, "lower heating values: 20 MJ/kg (methanol) to 120 (hydrogen)"),
+    "combustion.air_fuel_ratio": (2.0, 100.0, "stoichiometric methanol 6.4 to lean diesel ~70"),
+    "combustion.table_step_deg": (0.01, 1.0, "finer costs memory for nothing, coarser smears the pressure rise"),
+    "gas_exchange.ivc_deg": (-240.0, -60.0, "inlet closes 60 before to 120 deg after BDC (-180)"),
+    "gas_exchange.evo_deg": (60.0, 240.0, "exhaust opens 120 before to 60 deg after BDC (180)"),
+    "gas_exchange.blowdown_deg": (1.0, 120.0, "blow-down lasts a part of the exhaust stroke"),
+    "gas_exchange.exhaust_pressure_bar": (0.8, 5.0, "atmospheric to a turbocharger's back pressure"),
+    "gas_exchange.overlap_blend_deg": (1.0, 120.0, "valve overlap: a few to ~100 deg"),
+    "gas_exchange.manifold_temperature_k": (230.0, 400.0, "intake air from -43 to 127 C"),
+    "gas_exchange.volumetric_efficiency": (0.1, 1.5, "throttled to turbocharged"),
+    "gas_exchange.gas_constant_j_per_kg_k": (250.0, 320.0, "air 287; fuel-air mixtures and burnt gas nearby"),
+    "gas_exchange.manifold_min_bar": (0.1, 3.0, "closed throttle ~0.2 bar to boosted"),
+    "gas_exchange.manifold_max_bar": (0.2, 5.0, "wide open ~1 bar to boosted"),
+    "motored.manifold_bar": (0.2, 3.0, "closed throttle to boosted"),
+    "motored.ivc_temperature_k": (200.0, 600.0, "charge at IVC: cold air to hot residuals"),
+    "motored.wall_temperature_k": (250.0, 700.0, "cold start to hot piston crown"),
+    "motored.woschni_c1": (0.5, 10.0, "Woschni: 2.28 (compression), 6.18 (gas exchange)"),
+    "motored.heat_transfer_scale": (0.0, 10.0, "a factor on Woschni's coefficient (0 = adiabatic)"),
+    "motored.blowby_area_mm2": (0.0, 50.0, "ring leakage: 0 (tight) to a broken ring"),
+    "motored.blowby_discharge_coefficient": (0.01, 1.0, "a discharge coefficient"),
+    "crank_train.j0_kg_m2": (1.0e-3, 100.0, "crank and flywheel: 0.01 (small single) to ~20 (large diesels)"),
+    "crank_train.reciprocating_mass_kg": (0.0, 100.0, "piston, pin and part of the rod, per cylinder"),
+    "crank_train.fmep_c0_bar": (0.0, 5.0, "friction mean effective pressure: ~1 bar at idle"),
+    "crank_train.fmep_c1_bar": (-5.0, 5.0, "a fit coefficient of FMEP over speed"),
+    "crank_train.fmep_c2_bar": (-5.0, 5.0, "a fit coefficient of FMEP over speed squared"),
+    "crank_train.step_s": (1.0e-6, 1.0e-4, "RK4 step: 100 us is ~5 deg at 8000 rpm; 1 us costs 20x the default"),
+    "coupling.mode_hz": (0.5, 500.0, "first torsional modes of test-bed drivelines: a few Hz to a few 100"),
+    "coupling.damping_ratio": (0.0, 1.0, "a damping ratio, up to critical"),
+    "coupling.stiffness_nm_per_rad": (0.0, 1.0e8, "0 = from mode_hz; else a shaft's stiffness"),
+    "coupling.damping_nm_s_per_rad": (0.0, 1.0e5, "0 = from damping_ratio; else a coupling's damping"),
+    "dyno.j_kg_m2": (1.0e-3, 100.0, "dynamometer rotors: as the crank train"),
+    "dyno.bandwidth_hz": (0.01, 50.0, "speed loops of test beds: below the torsional mode"),
+    "dyno.integral_hz": (0.0, 50.0, "integral corner: 0 (P only) up to the bandwidth's range"),
+    "dyno.torque_lag_s": (0.0, 1.0, "current loop of the drive: ms"),
+    "dyno.preroll_s": (0.0, 60.0, "warm-up before the trigger: seconds (each costs simulation time)"),
+    "encoder.ppr": (36, 7200, "crank encoders: 360-3600 marks; 36 is 10 deg"),
+    "encoder.seed": (0, 2**32 - 1, "a seed of numpy's generator"),
+    "encoder.error_rms_deg": (0.0, 0.1, "mark errors of optical encoders: hundredths of a degree"),
+    "encoder.harmonic_fraction": (0.0, 1.0, "a fraction of the variance"),
+    "encoder.n_harmonics": (0, 50, "eccentricity and its overtones: a few"),
+    "encoder.index_angle_deg": (-359.999, 359.999, "an angle within one revolution"),
+    "counters.timebase_hz": (1.0e6, 1.0e9, "counter clocks of DAQ cards: 1 MHz to 1 GHz"),
+    "counters.bits": (16, 48, "counter widths: 16 to 48 bits (kept in 64-bit integers)"),
+    "counters.start_ticks": (-1, 2**48 - 1, "-1 (from the seed) or a value of the counter"),
+    "counters.jitter_ns": (0.0, 1.0e5, "edge jitter up to 100 us"),
+    "pressure_sensor.bar_per_volt": (0.1, 100.0, "piezo with charge amplifier: 1-50 bar/V on a +-10 V input"),
+    "pressure_sensor.gain_error_max_rel": (0.0, 0.1, "a calibrated gain is within a few per mille"),
+    "pressure_sensor.drift_sigma_bar_per_s": (0.0, 10.0, "thermal drift: hundredths of a bar per second"),
+    "pressure_sensor.noise_bar": (0.0, 5.0, "noise of a running engine's transducer: ~0.01-0.1 bar"),
+    "pressure_sensor.clip_v": (0.5, 20.0, "the amplifier's output rail: +-10 V"),
+    "manifold_sensor.bar_per_volt": (0.01, 10.0, "0-2.5 bar over 0-10 V is 0.25 bar/V"),
+    "manifold_sensor.offset_bar": (-2.0, 2.0, "an offset within the sensor's range"),
+    "manifold_sensor.noise_bar": (0.0, 0.5, "a few mbar"),
+    "manifold_sensor.pulsation_bar": (0.0, 1.0, "intake pulsation: tens of mbar"),
+    "adc.sample_rate_hz": (1.0e3, 2.5e6, "simultaneous-sampling DAQ cards: up to 2.5 MS/s"),
+    "adc.bits": (8, 24, "ADC resolutions"),
+    "adc.range_v": (0.5, 20.0, "input ranges: +-0.5 V to +-20 V"),
+    "adc.clock_error_ppm": (-1000.0, 1000.0, "crystal clocks: tens of ppm"),
+    "coast_down.disc_inertia_kg_m2": (1.0e-6, 1.0, "a calibration disc: grams to kilograms at 0.1 m"),
+    "coast_down.initial_speed_rpm": (60.0, 6000.0, "the rig's spin-up speed"),
+    "coast_down.coulomb_nm": (0.0, 10.0, "bearing friction torque"),
+    "coast_down.viscous_nm_s_per_rad": (0.0, 1.0, "viscous bearing losses"),
+    "coast_down.aero_nm_s2_per_rad2": (0.0, 1.0e-3, "windage of a disc"),
+    "coast_down.step_s": (5.0e-6, 1.0e-4, "the coast-down ODE step; 600 s / step rows are allocated (2.9 GB at 5 us)"),
+}
+
+
+def _check_value(section: str, key: str, value: Any) -> None:
+    """Refuse a non-finite number, or one outside its range in :data:`_BOUNDS`, naming the key."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    where = f"{section}.{key}"
+    if not math.isfinite(value):
+        raise SimConfigError(f"{where} = {value}: must be a finite number")
+    if where in _BOUNDS:
+        lo, hi, why = _BOUNDS[where]
+        if not lo <= value <= hi:
+            raise SimConfigError(f"{where} = {value:g} is outside the plausible range {lo:g} .. {hi:g} ({why})")
 
 
 def _coerce(section, key, value, default):

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from crankpress.acquire.capture import raise_if_stop_requested
 from crankpress.acquire.sim import combustion as cb
 from crankpress.acquire.sim import dynamics as dyn
 from crankpress.acquire.sim import sensors as sn
@@ -44,6 +45,15 @@ from crankpress.recording.blocks import (
 from crankpress.recording.info import RecordingKind
 
 __all__ = ["SimTestBed"]
+
+#: Pressure-table windows one integration call may extend through: its steps span at most
+#: 1.3x the angle the window is made for (``_advance``), so more than a few means the state ran away.
+_MAX_WINDOWS = 100
+
+#: A run that has taken this many times the simulated time it needs at the set speed is
+#: refused: a dynamometer-held engine turns within a few per cent of its set speed; one at a
+#: tenth of it has stalled, and would make the simulation spin for minutes.
+_SLOWDOWN_LIMIT = 10.0
 
 _DEG = math.pi / 180.0
 
@@ -285,17 +295,33 @@ class SimTestBed(Source):
         span = abs(float(y[1])) / _DEG * n_steps * self._h * 1.3 + 30.0
         tabs, k0, limit = self._window(lo - 1.0, lo + span)
         done = 0
-        while True:
+        for _ in range(_MAX_WINDOWS):
             stop = min(limit, stop_deg) * _DEG
             n = dyn._integrate(y, self._h, n_steps - done, stop, self._params, self._tdc,
                                tabs, k0, rec[:, done:])
             done += n
-            if done >= n_steps or y[0] >= stop_deg * _DEG:
-                break
             if not np.all(np.isfinite(y)):
-                raise RuntimeError("crank-train integration diverged")
+                raise SourceError(self._not_turning("the crank-train integration diverged (a non-finite state)"))
+            if done >= n_steps or y[0] >= stop_deg * _DEG:
+                return done, tabs, k0
             tabs, k0, limit = self._window(lo - 1.0, float(y[0] / _DEG) + span)
-        return done, tabs, k0
+        raise SourceError(self._not_turning(f"one step of {n_steps} RK4 steps ran past {_MAX_WINDOWS} "
+                                            "pressure-table windows"))
+
+    def _not_turning(self, what: str) -> str:
+        """The message of a simulation that cannot go on with this configuration."""
+        return (f"the simulated engine cannot run with this configuration at {self.speed_rpm:g} rpm, "
+                f"{self.load_nm:g} N m: {what}; check the [engine], [crank_train], [coupling] and [dyno] "
+                "values of the --config file (`crankpress sim-config` writes the defaults)")
+
+    def _check_progress(self, t_s: float, expected_s: float, phase: str) -> None:
+        """Refuse a run that has taken :data:`_SLOWDOWN_LIMIT` times the simulated time it should:
+        the engine turns at a fraction of its set speed (stalled, or turning backwards against
+        the dynamometer), so the simulation would never reach its end."""
+        if t_s > _SLOWDOWN_LIMIT * expected_s + 1.0:
+            raise SourceError(self._not_turning(
+                f"after {t_s:.1f} s of simulated time the {phase} has not reached its end, which takes "
+                f"{expected_s:.1f} s at the set speed (the engine stalls or turns far below it)"))
 
     # ---- metadata ---------------------------------------------------------------------
     def _analog_channels(self) -> tuple:
@@ -402,10 +428,15 @@ class SimTestBed(Source):
         block_steps = max(1, int(round(self.block_s / h)))
         rec = np.empty((7, block_steps + 1))
         trig = self.trigger_angle_deg
+        preroll_expected_s = (trig * _DEG - th0) / om
+        steps = 0
         while True:  # pre-roll, not recorded
             n, tabs, k0 = self._advance(y, block_steps, trig, rec)
+            steps += n
             if y[0] >= trig * _DEG:
                 break
+            raise_if_stop_requested()  # nothing is yielded before the trigger: see a stop here
+            self._check_progress(steps * h, preroll_expected_s, "pre-roll")
         # land exactly on the trigger: partial RK4 step from the last row before it
         tt = np.empty(1)
         dyn._crossing_times(np.array([trig * _DEG]), h, n + 1, rec[0], rec[1], tt)
@@ -496,6 +527,7 @@ class SimTestBed(Source):
             if last:
                 return
             step0 += n
+            self._check_progress(step0 * h, self.duration_s, "recording")
             a_deg = b_deg
             first = False
             rec[:, 0] = rec[:, n]
