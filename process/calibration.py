@@ -266,7 +266,8 @@ def calibrate_from_blocks(blocks: Iterable[CounterBlock], *, ppr: int = 360, min
     t_rev = rev_ticks / timebase
     rev_s = np.diff(t_rev)
     fast = np.nonzero(rev_s.min() / rev_s >= min_speed_fraction)[0]
-    last_knot = int(fast[-1]) + 1  # knots beyond it (the slow end, where t(theta) turns singular) are not used
+    # knots beyond the last fast revolution (the slow end, where t(theta) turns singular) are not used
+    last_knot = int(fast[-1]) + 1 if fast.size else 0
     if last_knot < 6:
         raise CalibrationError(
             f"only {last_knot} revolutions above {min_speed_fraction:.0%} of the top speed; "
