@@ -422,7 +422,7 @@ _BOUNDS: dict[str, tuple[float, float, str]] = {
     "dyno.j_kg_m2": (1.0e-3, 100.0, "dynamometer rotors: as the crank train"),
     "dyno.bandwidth_hz": (0.01, 50.0, "speed loops of test beds: below the torsional mode"),
     "dyno.integral_hz": (0.0, 50.0, "integral corner: 0 (P only) up to the bandwidth's range"),
-    "dyno.torque_lag_s": (0.0, 1.0, "current loop of the drive: ms"),
+    "dyno.torque_lag_s": (1.0e-4, 1.0, "current loop of the drive: ms; 0 would divide the lag by zero"),
     "dyno.preroll_s": (0.0, 60.0, "warm-up before the trigger: seconds (each costs simulation time)"),
     "encoder.ppr": (36, 7200, "crank encoders: 360-3600 marks; 36 is 10 deg"),
     "encoder.seed": (0, 2**32 - 1, "a seed of numpy's generator"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -11,6 +12,7 @@ TYPE_CHECKING = False  # typing (~5 ms) and argparse (~7 ms) wait until main's s
 if TYPE_CHECKING:
     import argparse
     from collections.abc import Sequence
+    from typing import Any
 
 
 DESCRIPTION = """\
@@ -128,6 +130,24 @@ def is_internal_error(exc: BaseException) -> bool:
     return not (is_own_error(exc) or isinstance(exc, (MemoryError, RecursionError, ArithmeticError)))
 
 
+def show_warning_as_note(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                         file: Any = None, line: str | None = None) -> None:
+    """``warnings.showwarning`` of the command line: a warning that reaches it (crankpress
+    prevents the numerical ones at their source) is one line ``note: <message>`` on stderr,
+    without the source file, line and warning class Python would print."""
+    text = " ".join(str(message).split()) or category.__name__
+    with contextlib.suppress(OSError, ValueError):  # stderr closed (a broken pipe)
+        print(f"note: {text}", file=sys.stderr if file is None else file)
+
+
+def internal_error_line(line: str, command: str, paths: Sequence[str]) -> str:
+    """The line after ``error:`` of an internal error: what the command was doing (its name and
+    inputs), the exception (:func:`error_line`), and to report it."""
+    on = f" on {', '.join(paths)}" if paths else ""
+    return (f"internal error in crankpress {command}{on}: {line}; please report it with the output "
+            "of the same command with --debug")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``crankpress`` and ``python -m crankpress``; returns the exit status.
 
@@ -136,11 +156,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     crankpress COMMAND ...`` and status 3 (``--debug`` prints the traceback first). SIGINT,
     SIGTERM and SIGHUP end any command, at any moment from this function's first line, with
     one line ``interrupted`` and status 130 (a recording: its file kept, see
-    :mod:`crankpress.cli.signals`). ``argv`` None: the process's own command line (signals
+    :mod:`crankpress.cli.signals`). A Python warning is a line ``note: ...``
+    (:func:`show_warning_as_note`). ``argv`` None: the process's own command line (signals
     are ignored once the command has returned, while the process exits); a list: a call from
     Python, whose signal handlers are put back on return.
     """
     previous = command_signals("start")  # before any slow import: a signal now ends at once
+    import warnings  # loaded at Python's start-up already
+
+    shown = warnings.showwarning
+    warnings.showwarning = show_warning_as_note
     status = INTERRUPTED_STATUS
     try:
         status = _run(argv)
@@ -150,6 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: internal error in crankpress: {error_line(exc)}; please report it", file=sys.stderr)
         status = INTERNAL_ERROR_STATUS
     finally:
+        warnings.showwarning = shown
         if argv is None:
             command_signals("done")
         else:
@@ -181,9 +207,7 @@ def _run(argv: Sequence[str] | None) -> int:
         line = error_line(exc)
         paths = [str(p) for _, p, _ in input_arguments(parser, args)]
         if is_internal_error(exc):
-            on = f" on {', '.join(paths)}" if paths else ""
-            print(f"error: internal error in crankpress {args.command}{on}: {line}; please report it "
-                  "with the output of the same command with --debug", file=sys.stderr)
+            print(f"error: {internal_error_line(line, args.command, paths)}", file=sys.stderr)
             return INTERNAL_ERROR_STATUS
         named = [v for v in vars(args).values() if isinstance(v, Path) and (str(v) in line or v.name in line)]
         if paths and not line.startswith("-") and not named:
