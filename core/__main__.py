@@ -6,7 +6,7 @@ its handlers are in place (:func:`crankpress.cli.signals.command_signals`), so a
 any moment ends the command with one line and status 130, never a traceback.
 """
 
-import _signal  # built into the interpreter: no file to find, so the signals are held from the first microsecond
+import _signal  # type: ignore[import-not-found]  # built into the interpreter: no file to find, so the signals are held from the first microsecond
 
 if hasattr(_signal, "pthread_sigmask"):
     _signal.pthread_sigmask(_signal.SIG_BLOCK, {_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP})

@@ -527,7 +527,7 @@ class SimTestBed(Source):
             if last:
                 return
             step0 += n
-            self._check_progress(step0 * h, self.duration_s, "recording")
+            self._check_progress(step0 * h, self.duration_s or 0.0, "recording")
             a_deg = b_deg
             first = False
             rec[:, 0] = rec[:, n]

@@ -84,3 +84,25 @@ def test_interrupted_from_python_restores_the_handlers(tmp_path):
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     assert main(["sim-config", "-o", str(tmp_path / "s.toml")]) == 0
     assert {s: signal.getsignal(s) for s in before} == before
+
+
+@pytest.mark.slow
+def test_first_sigterm_ends_the_simulators_pre_roll(tmp_path):
+    """The simulator's pre-roll yields nothing until the trigger (60 s of simulated warm-up here,
+    tens of seconds of work); the first SIGTERM ends it within a second or two."""
+    bed = tmp_path / "bed.toml"
+    bed.write_text("[dyno]\npreroll_s = 60.0\n")
+    proc = subprocess.Popen([sys.executable, "-m", "crankpress", "record", "--config", str(bed), "--cycles", "50",
+                             "-o", str(tmp_path / "x.mcap"), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("x.mcap.*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the recorder's file is open: the source's pre-roll is running
+    time.sleep(0.5)
+    assert proc.poll() is None
+    t0 = time.monotonic()
+    os.kill(proc.pid, signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert time.monotonic() - t0 < 5.0, stderr
+    assert proc.returncode == 130 and "Traceback" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1].startswith("interrupted by SIGTERM"), stderr
