@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import __version__
 from ..conventions import CYCLE_DEG
+from ..process.metrics import nanmean
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
 from .estimator import EstimatorKind, label_of
@@ -149,5 +150,5 @@ def reconstruction_arrays(bundle: Bundle, cs: CycleSet, method: EstimatorKind = 
     m = cycle_errors(pred, target, theta0_deg=cycle_theta0_deg(cs), step_deg=cs.step_deg,
                      firing_tdc_deg=cs.firing_tdc_deg, window_deg=cs.owner_window_deg)
     return {"theta_deg": cs.theta_deg[0] - 720.0 * cs.cycles[0], "target_bar": target, "predicted_bar": pred,
-            "pmax_err_pct": np.nanmean(m.pmax_err_pct, axis=1), "angle_err_deg": np.nanmean(m.theta_err_deg, axis=1),
+            "pmax_err_pct": nanmean(m.pmax_err_pct, axis=1), "angle_err_deg": nanmean(m.theta_err_deg, axis=1),
             "cycles": cs.cycles[sel]}

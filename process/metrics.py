@@ -45,7 +45,15 @@ if TYPE_CHECKING:
 
     from .cycle_store import CylinderCycle
 
-__all__ = ["MetricsConfig", "FIGURES", "N_FIGURES", "cycle_metrics_array", "grid_metrics", "peak_bar"]
+__all__ = ["MetricsConfig", "FIGURES", "N_FIGURES", "cycle_metrics_array", "grid_metrics", "nanmean", "peak_bar"]
+
+
+def nanmean(a: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """``np.nanmean`` without its RuntimeWarning: a slice of only NaN (a cycle or cylinder
+    without the figure, an expected case) averages to NaN silently."""
+    a = np.asarray(a, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.nansum(a, axis=axis) / np.sum(~np.isnan(a), axis=axis)
 
 
 @dataclass(frozen=True)

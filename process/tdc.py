@@ -42,6 +42,7 @@ from scipy.optimize import minimize_scalar
 
 from ..conventions import CYCLE_DEG
 from ..engine import EngineGeometry
+from .metrics import nanmean
 
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
@@ -476,7 +477,7 @@ def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p
             # angles after the expected TDC of the rows around it
             x_local = step_deg * np.arange(centre - half, centre + half + 1) - centre_deg
             trace = p_bar[centre - half - first_index:centre + half + 1 - first_index, col]
-            res = analyse_cylinder_cycle(geom, x_local, trace, float(np.nanmean(trace[:int(5 / step_deg)])))
+            res = analyse_cylinder_cycle(geom, x_local, trace, float(nanmean(trace[:int(5 / step_deg)])))
             if isinstance(res, str):
                 rejected.append((k, cyl, res))
                 continue

@@ -6,6 +6,7 @@ import math
 import time
 import warnings
 
+import numpy as np
 import pytest
 
 from crankpress.acquire.capture import record
@@ -194,3 +195,22 @@ def test_warning_is_a_one_line_note_without_source_path(capsys, tmp_path):
     before = warnings.showwarning
     assert main(["sim-config", "-o", str(tmp_path / "x.toml")]) == 0
     assert warnings.showwarning is before  # main puts the caller's hook back
+
+
+def test_figures_of_a_cylinder_without_any_value_are_nan_without_a_warning():
+    """Partial indication: cylinder 2 has no measured Pmax in any cycle; the evaluation's COV
+    and the viewer's per-cycle means are NaN there, silently (numpy would warn "Mean of empty
+    slice" with its source path)."""
+    from crankpress.model.evaluate import CycleErrors, summarise
+    from crankpress.process.metrics import nanmean
+
+    pm = np.array([[40.0, np.nan], [44.0, np.nan], [42.0, np.nan], [41.0, np.nan]])
+    errors = CycleErrors(pmax_meas_bar=pm, pmax_pred_bar=pm * 1.01, theta_meas_deg=np.full(pm.shape, 12.0),
+                         theta_pred_deg=np.full(pm.shape, 12.5), mse_bar2=np.ones(pm.shape))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = summarise(errors)
+        rows = nanmean(np.full((3, 2), np.nan), axis=1)
+    assert np.all(np.isnan(rows))
+    cov_pct = np.std(pm[:, 0]) / np.mean(pm[:, 0]) * 100.0
+    assert [v for k, v in out.items() if "cov" in k.lower()][0] == pytest.approx(cov_pct)
