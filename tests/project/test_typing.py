@@ -24,6 +24,7 @@ ANNOTATED_MODULES = [
     "crankpress.cli.tdc",
     "crankpress.cli.viewer",
     "crankpress.conventions",
+    "crankpress.documents",
     "crankpress.engine",
     "crankpress.engine_description",
     "crankpress.wheel",
