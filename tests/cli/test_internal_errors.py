@@ -214,3 +214,18 @@ def test_figures_of_a_cylinder_without_any_value_are_nan_without_a_warning():
     assert np.all(np.isnan(rows))
     cov_pct = np.std(pm[:, 0]) / np.mean(pm[:, 0]) * 100.0
     assert [v for k, v in out.items() if "cov" in k.lower()][0] == pytest.approx(cov_pct)
+
+
+def test_overflowing_engine_description_is_named(recordings, tmp_path, capsys):
+    """``bore_mm = 1e300``: an error naming the engine file, in words (an OverflowError inside
+    the geometry, or the description's own range check refusing it first)."""
+    engine = tmp_path / "e.toml"
+    assert main(["engine-config", "-o", str(engine)]) == 0
+    engine.write_text(engine.read_text().replace("bore_mm = 79.0", "bore_mm = 1e300"))
+    capsys.readouterr()
+    assert main(["process", str(recordings / "run.mcap"), "--engine", str(engine), "-o", str(tmp_path / "p.mcap"),
+                 "-q"]) == ERROR_STATUS
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("error: ") and str(engine) in last, last
+    assert not any(t in last for t in PYTHON_TYPES), last
+    assert not list(tmp_path.glob("p.mcap*"))
