@@ -21,6 +21,7 @@ import numpy as np
 import scipy.interpolate
 
 from .. import __version__
+from ..documents import loads_json
 from ..recording.blocks import CounterBlock
 from ..recording.output import atomic_output
 from .edges import CounterOrigin, counter_origin_from_metadata, edges_init, edges_step
@@ -83,7 +84,7 @@ def save_new(path: str | Path, text: str, what: str, inputs: Iterable[str | Path
 def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> dict:
     """Fields of tagged calibration JSON, checked for kind and version (tags removed)."""
     try:
-        d = json.loads(text)
+        d = loads_json(text)
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{origin}: not JSON ({exc}), expected a crankpress {what}") from exc
     if not isinstance(d, dict):
@@ -265,7 +266,8 @@ def calibrate_from_blocks(blocks: Iterable[CounterBlock], *, ppr: int = 360, min
     t_rev = rev_ticks / timebase
     rev_s = np.diff(t_rev)
     fast = np.nonzero(rev_s.min() / rev_s >= min_speed_fraction)[0]
-    last_knot = int(fast[-1]) + 1  # knots beyond it (the slow end, where t(theta) turns singular) are not used
+    # knots beyond the last fast revolution (the slow end, where t(theta) turns singular) are not used
+    last_knot = int(fast[-1]) + 1 if fast.size else 0
     if last_knot < 6:
         raise CalibrationError(
             f"only {last_knot} revolutions above {min_speed_fraction:.0%} of the top speed; "
