@@ -8,9 +8,11 @@ vehicle log carries hundreds - are skipped and only counted.
 
 from __future__ import annotations
 
+import logging
+import struct
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
@@ -26,7 +28,7 @@ from .sources import Option, Source, SourceError
 if TYPE_CHECKING:
     import can
 
-__all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "read_can_log"]
+__all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "log_end", "read_can_log"]
 
 #: Log formats read through python-can (by file suffix).
 CAN_LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc")
@@ -49,22 +51,145 @@ def _open_log(path):
         raise SourceError(f"{path}: cannot open as a CAN log: {exc}") from exc
 
 
+#: The start of a .blf file header: signature, header size, application and API version
+#: bytes, then the file size, uncompressed size and object count (python-can's can.io.blf).
+_BLF_HEAD = struct.Struct("<4sL8xQ8xL")
+#: Bytes at the end of a text log searched for its closing line (``End TriggerBlock`` of .asc).
+_TAIL_BYTES = 4096
+
+
+def log_end(path: str | Path) -> dict | None:
+    """Where the log ``path`` ends early, by its own structure, or None when it looks complete.
+
+    A .blf header declares the file's size: a file shorter than that was cut (a copy or a
+    writer that stopped), at its own size. A text log (.asc, .log, .trc) whose last line
+    has no line end was cut inside that line, which is not read (a part of a frame line
+    would read as another frame); an .asc without its closing ``End TriggerBlock`` line
+    (every Vector and python-can writer ends with it) ends early at its size. A text log
+    cut exactly at a line end, other than .asc, cannot be told from a shorter one.
+
+    Returns
+    -------
+    dict or None
+        ``ends_at_byte`` (the offset of the first byte not read), ``file_bytes`` and ``detail``.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        if path.suffix.lower() == ".blf":
+            head = f.read(_BLF_HEAD.size)
+            if len(head) < _BLF_HEAD.size or head[:4] != b"LOGG":
+                return None  # not a BLF: opening it says so
+            declared, objects = _BLF_HEAD.unpack(head)[2:]
+            if declared > size:
+                return {"ends_at_byte": size, "file_bytes": size,
+                        "detail": f"its header declares {declared} bytes and {objects} objects"}
+            if objects == 0 and declared < size:
+                return {"ends_at_byte": size, "file_bytes": size,
+                        "detail": "its header was never completed (the writer did not finish)"}
+            return None
+        f.seek(max(0, size - _TAIL_BYTES))
+        tail = f.read()
+    if not tail.endswith((b"\n", b"\r")):
+        cut = size - len(tail) + tail.rfind(b"\n") + 1 if b"\n" in tail else 0
+        return {"ends_at_byte": cut, "file_bytes": size,
+                "detail": f"its last line, {size - cut} bytes, has no line end and is not read"}
+    if path.suffix.lower() == ".asc" and b"end triggerblock" not in tail.lower():
+        return {"ends_at_byte": size, "file_bytes": size,
+                "detail": "no closing 'End TriggerBlock' line, which Vector's and python-can's writers end with"}
+    return None
+
+
+class _LogProblems(logging.Handler):
+    """Collects what python-can's readers log at warning level while they read (a line
+    they could not parse, a container they skipped), instead of printing it."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+class _LogLineError(Exception):
+    """A line of a text log that the reader could not take as a frame."""
+
+
+class _LogText:
+    """The open text file of a log as python-can's text readers iterate it: counts the lines,
+    holds back a last line without its line end (a log cut inside a frame line), and stops
+    at a line the reader warned it could not parse (naming the line)."""
+
+    def __init__(self, file: TextIO, problems: _LogProblems) -> None:
+        self.file, self.problems, self.line_no, self.line = file, problems, 0, ""
+
+    def __iter__(self) -> _LogText:
+        return self
+
+    def __next__(self) -> str:
+        if self.problems.messages:
+            raise _LogLineError(f"{self.where()}: {self.problems.messages[0]}")
+        line = next(self.file)
+        if not line.endswith("\n"):
+            raise StopIteration  # cut inside the line: log_end says so
+        self.line_no, self.line = self.line_no + 1, line
+        return line
+
+    def where(self) -> str:
+        """``line N ('its text')`` of the line read last."""
+        shown = self.line.strip()
+        return f"line {self.line_no} ({shown[:60] + ('...' if len(shown) > 60 else '')!r})"
+
+    def close(self) -> None:
+        self.file.close()
+
+
 def read_can_log(path: str | Path) -> Iterator[can.Message]:
-    """Yield the ``can.Message`` frames of a log file, in file order."""
+    """Yield the ``can.Message`` frames of a log file, in file order (the complete lines of
+    a text log, see :func:`log_end`); a line or object that cannot be read is a SourceError
+    naming the line (text) or the byte offset (.blf) and the frames read before it."""
     path = Path(path)
     n = 0
-    with _open_log(path) as reader:
-        it = iter(reader)
-        while True:
-            try:
-                msg = next(it)
-            except StopIteration:
-                return
-            except Exception as exc:  # each format's parser fails its own way (zlib.error, struct.error ...)
-                raise SourceError(f"{path}: damaged CAN log after {n} frames: {type(exc).__name__}: {exc}; "
-                                  "the frames before the damage can be imported from a truncated copy") from exc
-            n += 1
-            yield msg
+    problems = _LogProblems()
+    logger = logging.getLogger("can.io")
+    logger.addHandler(problems)
+    try:
+        with _open_log(path) as reader:
+            text = hasattr(reader.file, "encoding")
+            if text:
+                reader.file = _LogText(reader.file, problems)
+            it = iter(reader)
+            while True:
+                try:
+                    msg = next(it)
+                except StopIteration:
+                    break
+                except _LogLineError as exc:
+                    raise SourceError(f"{path}: {exc}: not a frame line of a {path.suffix} log, after {n} frames; "
+                                      "correct or delete the line") from None
+                except Exception as exc:  # each format's parser fails its own way (zlib.error, struct.error ...)
+                    if text:
+                        raise SourceError(f"{path}: {reader.file.where()} is not a frame line of a {path.suffix} log "
+                                          f"({type(exc).__name__}: {exc}), after {n} frames; correct or delete "
+                                          "the line") from exc
+                    raise SourceError(f"{path}: damaged CAN log at byte {_tell(reader.file)}, after {n} frames: "
+                                      f"{type(exc).__name__}: {exc}; the frames before the damage can be imported "
+                                      "from a copy cut there") from exc
+                n += 1
+                yield msg
+            if text and problems.messages:  # a warning about the last line
+                raise SourceError(f"{path}: {reader.file.where()}: {problems.messages[0]}: not a frame line of a "
+                                  f"{path.suffix} log, after {n} frames; correct or delete the line")
+    finally:
+        logger.removeHandler(problems)
+
+
+def _tell(file: object) -> str:
+    try:
+        return str(file.tell())  # type: ignore[attr-defined]
+    except (OSError, ValueError, AttributeError):
+        return "?"
 
 
 class CanLogSource(Source):
@@ -103,6 +228,8 @@ class CanLogSource(Source):
                  crank_wheel: str | Wheel | None = None) -> None:
         self.path = Path(path)
         _open_log(self.path).stop()  # a missing or foreign file fails before any output exists
+        self.log_end = log_end(self.path)
+        self.frames_read: int | None = None  # frames in the log (the first pass counts them)
         self.layout = layout or FrameLayout()
         try:
             stated = parse_wheel(crank_wheel) if crank_wheel else None
@@ -117,10 +244,13 @@ class CanLogSource(Source):
         checked against the stated wheel and the status frame's teeth / missing."""
         dec = ToothStreamDecoder(self.layout, bus_channel=bus_channel, timer_hz=timer_hz, **kwargs)
         times = []
+        n = 0
         try:
             for msg in read_can_log(self.path):
+                n += 1
                 times += [tooth_times_s(b) for b in dec.feed_message(msg) if isinstance(b, ToothBlock)]
             times += [tooth_times_s(b) for b in dec.finish() if isinstance(b, ToothBlock)]
+            self.frames_read = n
         except SourceError:
             return stated  # the import itself reports what is wrong with the log
         guess = detect_wheel(np.concatenate(times)) if times else None
@@ -146,9 +276,19 @@ class CanLogSource(Source):
         return cls(path, layout=layout, bus_channel=bus_channel, timer_hz=timer_hz, crank_wheel=crank_wheel)
 
     def metadata(self) -> dict:
-        return {"can": {"log_file": self.path.name, "layout": self.layout.to_dict(),
-                        "channel": self.decoder.bus_channel,
-                        "document": "docs/can-frame-layout.md"}}
+        can = {"log_file": self.path.name, "layout": self.layout.to_dict(), "channel": self.decoder.bus_channel,
+               "document": "docs/can-frame-layout.md"}
+        if self.log_end is not None:
+            can["log_ends_early"] = {**self.log_end, "frames_read": self.frames_read}
+        return {"can": can}
+
+    def notes(self) -> list[str]:
+        """A warning line when the log ends early (:func:`log_end`): frames after that are lost."""
+        if self.log_end is None:
+            return []
+        e = self.log_end
+        return [f"warning: {self.path.name} ends early, at byte {e['ends_at_byte']} of {e['file_bytes']} "
+                f"({e['detail']}); {self.frames_read} frames read, what was logged after that is missing"]
 
     def blocks(self) -> Iterator:
         dec = self.decoder

@@ -5,8 +5,10 @@ tab, semicolon or whitespace, detected or given), the header row or a ``columns`
 the decimal mark - and then hands out the requested columns as float64 arrays, a block of
 block of lines at a time (:meth:`TextTable.chunks`), so a file of any size is read in bounded
 memory. Column names are used exactly as written in the header (``Time [s]``,
-``Pressure [V]``), without the quotes around them. A value that is not a number is an
-error naming the file, the line and the column.
+``Pressure [V]``), without the quotes around them. A value that is not a number in the
+format of :data:`NUMBER` (``1_000``, ``0x10``, ``1,000.5`` are not) is an error naming the file,
+the line and the column; a line with more or fewer fields than the header (or ``columns``)
+declares is an error naming the line and both counts.
 """
 
 from __future__ import annotations
@@ -23,12 +25,28 @@ import numpy as np
 
 from .sources import SourceError
 
-__all__ = ["TextTable", "DELIMITERS"]
+__all__ = ["TextTable", "DELIMITERS", "NUMBER", "parse_number"]
 
 #: Delimiter name (as a mapping may give it) -> the character; ``None`` = runs of whitespace.
 DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semicolon": ";",
               "whitespace": None, " ": None}
 _SNIFF_LINES = 20
+
+#: A number in a text table (after the decimal mark is made ``.``): optional sign, ASCII digits
+#: with an optional decimal point, optional exponent, or ``nan`` / ``inf`` / ``infinity`` (any
+#: case). It is what numpy's parsers of the fast paths accept, and what :func:`parse_number`
+#: holds every other cell to: Python's ``float()`` would also take ``1_000`` and non-ASCII digits.
+NUMBER = re.compile(r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|nan|inf|infinity)", re.IGNORECASE)
+_INK = np.ones(256, dtype=bool)  # byte -> not whitespace
+_INK[[ord(c) for c in " \t\r\n\v\f"]] = False
+
+
+def parse_number(cell: str) -> float:
+    """``cell`` (surrounding spaces stripped) as a float; ValueError when it is not a :data:`NUMBER`."""
+    text = cell.strip()
+    if not NUMBER.fullmatch(text):
+        raise ValueError(f"{cell!r} is not a number")
+    return float(text)
 
 
 def _open(path: Path) -> io.TextIOWrapper:
@@ -188,11 +206,20 @@ class TextTable:
             text = text.replace(",", ".")
         n_lines = text.count("\n") + (0 if text.endswith("\n") else 1)
         n_cols = len(self.columns)
-        if self.delimiter is None or (text.count(self.delimiter) == n_lines * (n_cols - 1) and '"' not in text):
+        quoted = self.delimiter is not None and '"' in text
+        widths = self._widths(text, n_lines, quoted)
+        wrong = np.flatnonzero((widths != 0) & (widths != n_cols))
+        if wrong.size:
+            k = int(wrong[0])
+            raise self._width_error(first + k, int(widths[k]), text.split("\n")[k])
+        # one value per field: no blank line, no empty cell, no space inside a cell
+        d = None if self.delimiter is None else re.escape(self.delimiter)
+        single = not quoted and not (widths == 0).any() and (
+            d is None or not re.search(f"[^\\s{d}][ \t]+[^\\s{d}]", text))
+        if single:
             values = self._fast(text, n_lines * n_cols)
             # empty cells as nan, then only the allowed columns may hold one
-            if values is None and empty_ok and self.delimiter is not None:
-                d = re.escape(self.delimiter)
+            if values is None and empty_ok and d is not None:
                 values = self._fast(re.sub(f"(?:^|(?<={d}))(?={d}|$)", "nan", text, flags=re.M), n_lines * n_cols)
                 if values is not None:
                     values = values.reshape(n_lines, n_cols)
@@ -200,11 +227,57 @@ class TextTable:
                         values = None  # the slow path tells an empty cell from a "nan"
             if values is not None:
                 return values.reshape(n_lines, n_cols)[:, cols]
-        try:
+        try:  # every line has the declared width (checked above), so usecols drops no field unseen
             return np.loadtxt(io.StringIO(text), delimiter=self.delimiter, usecols=cols, ndmin=2,
                               dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
-            return self._parse_slowly(text.splitlines(), cols, first, empty_ok)
+            return self._parse_slowly(text.split("\n")[:n_lines], cols, first, empty_ok)
+
+    def _widths(self, text: str, n_lines: int, quoted: bool) -> np.ndarray:
+        """Fields on each line of ``text`` (0 for a blank line): counted on its bytes by numpy, or
+        split by the csv module where quotes may hide a delimiter. With a delimiter, a line
+        without one counts as 1 field when it is blank but the table has 1 column (the value
+        count of the fast path and numpy's reader tell it from a value)."""
+        if quoted:
+            return np.array([len(self._split(line)) if line.strip() else 0 for line in text.split("\n")[:n_lines]],
+                            dtype=np.int64)
+        b = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
+        if not b.size:
+            return np.zeros(n_lines, dtype=np.int64)
+        starts = np.concatenate(([0], np.flatnonzero(b == 10) + 1))[:n_lines]  # each line with its newline
+
+        def per_line(mask: np.ndarray) -> np.ndarray:  # how many True bytes each line holds (positions only: small)
+            return np.bincount(np.searchsorted(starts, np.flatnonzero(mask), side="right") - 1, minlength=n_lines)
+
+        if self.delimiter is not None:
+            widths = per_line(b == ord(self.delimiter)) + 1
+            if len(self.columns) > 1:  # a line without a delimiter: blank (0) or one field (refused)
+                ends = np.append(starts[1:], b.size)
+                for k in np.flatnonzero(widths == 1):
+                    widths[k] = int(_INK[b[starts[k]:ends[k]]].any())
+            return widths
+        ink = _INK[b]
+        start = np.empty_like(ink)  # a token starts where ink follows whitespace (or the text's start)
+        start[0] = ink[0]
+        np.greater(ink[1:], ink[:-1], out=start[1:])
+        del ink
+        return per_line(start)
+
+    def _width_error(self, line_no: int, n: int, line: str) -> SourceError:
+        """A line of ``n`` fields where the header row (or ``csv.columns``) declares another number.
+
+        A trailing delimiter on every data row is consistent width when the header has it too
+        (its last column is then named ``""``); a row with one more, empty, field than the
+        header is refused like any other, with the ``columns`` that would read such a file.
+        """
+        n_fields = len(self.columns)
+        declared = "the header row" if self.header_lines > self.skip_rows else "csv.columns"
+        hint = ""
+        if n == n_fields + 1 and self.delimiter is not None and self._split(line)[-1] == "":
+            hint = (f"; if every data row ends with a delimiter the header lacks, name the empty last field: "
+                    f"[csv] columns = [..., \"\"] with skip_rows = {self.header_lines}")
+        return SourceError(f"{self.path}: line {line_no} has {n} fields, but {declared} declares {n_fields} "
+                           f"({', '.join(repr(c) for c in self.columns)}){hint}")
 
     def _fast(self, text: str, n_values: int) -> np.ndarray | None:
         """All values of whole lines by numpy's C parser, or ``None`` if they are not ``n_values``
@@ -227,8 +300,7 @@ class TextTable:
                 continue
             fields = self._split(line)
             if len(fields) != n_fields:
-                raise SourceError(f"{self.path}: line {first + k} has {len(fields)} fields, expected {n_fields} "
-                                  f"({', '.join(repr(c) for c in self.columns)})")
+                raise self._width_error(first + k, len(fields), line)
             row = []
             for c in cols:
                 cell = fields[c]
@@ -236,7 +308,7 @@ class TextTable:
                     row.append(np.nan)
                     continue
                 try:
-                    row.append(float(cell))
+                    row.append(parse_number(cell))
                 except ValueError:
                     raise SourceError(f"{self.path}: line {first + k}, column {self.columns[c]!r}: {fields[c]!r} "
                                       "is not a number") from None

@@ -139,3 +139,63 @@ def test_tooth_frames_without_status_need_timer_hz():
     out += dec.finish()
     assert sum(len(b) for b in of(out, ToothBlock)) == ecu(False).t_s.size
     assert of(out, ToothBlock)[0].teeth == 0  # unknown without a status frame: stated as 0
+
+
+@pytest.fixture(scope="module")
+def full_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("logs")
+    return {suffix: _write_and(d / f"full{suffix}", ecu(False).frames()) for suffix in WRITERS}
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+def test_a_log_cut_in_half_is_imported_with_a_warning_naming_frames_and_byte(tmp_path, capsys, full_logs, suffix):
+    data = full_logs[suffix].read_bytes()
+    cut = tmp_path / f"half{suffix}"
+    cut.write_bytes(data[: len(data) // 2 + 3])  # inside a frame line / a container
+    out = tmp_path / "half.mcap"
+    assert main(["import", str(cut), "-o", str(out), "-q"]) == 0
+    text = capsys.readouterr().out
+    src = CanLogSource(cut)
+    n = src.frames_read
+    assert 0.45 * 1442 < n < 0.55 * 1442
+    end = src.log_end
+    if suffix == ".blf":  # the file is what is left: it ends at its own size
+        assert end["ends_at_byte"] == end["file_bytes"] == len(data) // 2 + 3
+    else:  # the line cut off is not read: it ends after the last whole line
+        assert end["ends_at_byte"] == data.rfind(b"\n", 0, len(data) // 2 + 3) + 1
+    assert (f"warning: half{suffix} ends early, at byte {end['ends_at_byte']} of {len(data) // 2 + 3} (") in text
+    assert f"{n} frames read, what was logged after that is missing" in text
+    from crankpress.recording.reader import open_recording
+
+    stored = open_recording(out).metadata["can"]["log_ends_early"]
+    assert stored == {**end, "frames_read": n}
+    got = list(CanLogSource(cut).blocks())
+    assert fault_totals(got).get("bad_frame", 0) == 0  # a part of a frame line is not read as a frame
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+def test_a_complete_log_has_no_warning(full_logs, suffix):
+    src = CanLogSource(full_logs[suffix])
+    assert src.log_end is None and src.notes() == [] and "log_ends_early" not in src.metadata()["can"]
+    assert src.frames_read == 1442
+
+
+def test_an_asc_log_cut_at_a_line_end_is_noted_by_its_missing_end_line(tmp_path, full_logs):
+    lines = full_logs[".asc"].read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut.asc"
+    cut.write_text("".join(lines[: len(lines) // 2]))
+    src = CanLogSource(cut)
+    assert src.log_end["ends_at_byte"] == cut.stat().st_size
+    assert "no closing 'End TriggerBlock' line" in src.notes()[0]
+
+
+@pytest.mark.parametrize("suffix, damage", [(".log", lambda ln: ln + " extra"), (".log", lambda ln: ln.split()[0]),
+                                            (".trc", lambda ln: ln.rsplit(" ", 3)[0] + " zz")])
+def test_a_malformed_frame_line_is_an_error_naming_the_line(tmp_path, full_logs, suffix, damage):
+    lines = full_logs[suffix].read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith(";")) + 10  # a frame line
+    lines[k] = damage(lines[k])
+    bad = tmp_path / f"bad{suffix}"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SourceError, match=rf"bad\{suffix}: line {k + 1} \('.*'\).* not a frame line of a \{suffix} log"):
+        list(CanLogSource(bad).blocks())

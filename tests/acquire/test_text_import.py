@@ -197,7 +197,7 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
         "word.csv": (rows + "0.0040,high\n", r"word\.csv: line 42, column 'Pressure \[V\]': 'high' is not a number"),
         "gap.csv": (rows + "0.0050,0.1\n",
                     r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
-        "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, expected 2"),
+        "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, but the header row declares 2"),
         "empty.csv": (rows + "0.0040,\n", r"empty\.csv: line 42, column 'Pressure \[V\]': '' is not a number"),
         "nan.csv": (rows + "0.0040,nan\n", r"nan\.csv: line 42, column 'Pressure \[V\]': nan is not a finite"),
     }
@@ -223,6 +223,64 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
         CsvSource(p, m)
     assert main(["import", str(tmp_path / "word.csv"), "--map", str(tmp_path / "m.toml"), "-o",
                  str(tmp_path / "o.mcap"), "-q"]) == 2
+
+
+@pytest.mark.parametrize("cell", ["1_000", "0x10", "\u0661", "1.0.0", "1e", "--1"])
+@pytest.mark.parametrize("chunk_bytes", [7, 1 << 19])
+def test_a_number_outside_the_documented_format_is_refused(tmp_path, cell, chunk_bytes):
+    path = tmp_path / "n.csv"
+    path.write_text("t,p\n" + "".join(f"{i},{i * 0.5}\n" for i in range(30)) + f"30,{cell}\n31,2.0\n",
+                    encoding="utf-8")
+    with pytest.raises(SourceError, match=rf"n\.csv: line 32, column 'p': '{cell}' is not a number"):
+        TextTable(path, chunk_bytes=chunk_bytes).read(["t", "p"])
+
+
+def test_every_documented_number_spelling_reads_as_python_does(tmp_path):
+    cells = ["1", "+1", "-1", "1.", ".5", "-.5", "1e5", "1E+05", "2.5e-3", "007", "nan", "NaN", "-inf", "Infinity"]
+    for i, quoted in enumerate((False, True)):  # the fast path, and the slow one (quotes)
+        path = tmp_path / f"ok{i}.csv"
+        path.write_text("a,b\n" + "".join((f'"{c}",1\n' if quoted else f"{c},1\n") for c in cells))
+        got = TextTable(path).read(["a"])["a"]
+        assert np.array_equal(got, [float(c) for c in cells], equal_nan=True)
+
+
+@pytest.mark.parametrize("delimiter", [",", "\t", " "])
+@pytest.mark.parametrize("chunk_bytes", [7, 1 << 19])
+def test_a_row_wider_or_narrower_than_the_header_is_refused_naming_both_counts(tmp_path, delimiter, chunk_bytes):
+    rows = [[str(i), str(i + 1), str(2 * i), str(3 * i)] for i in range(30)]
+    for extra, n in ((["9"], 5), ([], 3)):
+        bad = [*rows[:20], [*rows[20], *extra] if extra else rows[20][:3], rows[21][:3] if extra else [*rows[21], "9"]]
+        path = tmp_path / f"w{n}.txt"
+        path.write_text("\n".join(delimiter.join(r) for r in [["a", "b", "c", "d"], *bad, *rows[22:]]) + "\n")
+        # the two bad rows together hold as many values as two good ones: not a reason to accept them
+        with pytest.raises(SourceError, match=rf"w{n}\.txt: line 22 has {n} fields, but the header row declares 4 "
+                                              r"\('a', 'b', 'c', 'd'\)"):
+            TextTable(path, delimiter="whitespace" if delimiter == " " else delimiter,
+                      chunk_bytes=chunk_bytes).read(["a", "d"])
+
+
+def test_a_space_inside_a_cell_is_not_two_cells(tmp_path):
+    path = tmp_path / "s.csv"
+    path.write_text("a,b\n" + "1,2\n" * 25 + "1 2,3\n,4\n", encoding="utf-8")
+    with pytest.raises(SourceError, match=r"s\.csv: line 27, column 'a': '1 2' is not a number"):
+        TextTable(path).read(["a", "b"])
+
+
+def test_a_trailing_delimiter_is_consistent_width_only_when_the_header_has_it(tmp_path):
+    body = "".join(f"{i},{i * 0.25},\n" for i in range(30))
+    both = tmp_path / "both.csv"
+    both.write_text("t,p,\n" + body)  # a logger writing a delimiter after every field, header included
+    table = TextTable(both)
+    assert table.columns == ["t", "p", ""]
+    assert np.array_equal(table.read(["p"])["p"], np.arange(30) * 0.25)
+    rows_only = tmp_path / "rows.csv"
+    rows_only.write_text("t,p\n" + body)
+    with pytest.raises(SourceError, match=r"rows\.csv: line 2 has 3 fields, but the header row declares 2 .*"
+                                          r'name the empty last field: \[csv\] columns = \[\.\.\., ""\] with '
+                                          r"skip_rows = 1"):
+        TextTable(rows_only, delimiter=",").read(["p"])
+    named = TextTable(rows_only, delimiter=",", columns=["t", "p", ""], skip_rows=1)
+    assert np.array_equal(named.read(["p"])["p"], np.arange(30) * 0.25)
 
 
 def _edge_list(times_by_channel, t_end):
