@@ -16,11 +16,12 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from ..number_format import number
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
 from .can_stream import CHECK_REVOLUTIONS, ToothStreamDecoder, WheelCheck
-from .sources import Option, Source, SourceError
+from .sources import DURATION_S, Option, Source, SourceError
 
 __all__ = ["CanToothSource", "STREAM_OPTIONS", "layout_from_args"]
 
@@ -38,7 +39,8 @@ STREAM_OPTIONS = (
            FrameLayout.status_id),
     Option("--extended-id", bool, "the stream uses 29-bit identifiers", False),
     Option("--fd", bool, "CAN FD variant of the layout (64-byte tooth frames)", False),
-    Option("--timer-hz", float, "device timer frequency, Hz (default: from the status frame)"),
+    Option("--timer-hz", number(float, above=0, unit="Hz"),
+           "device timer frequency, Hz (default: from the status frame)"),
     Option("--wheel", str, f"wheel name in the recording (default {FrameLayout.channel})", FrameLayout.channel),
     Option("--crank-wheel", str, "crank wheel pattern, e.g. 60-2, 36-2-1, 36-2-2-2 (default: detected from "
                                  "the tooth times; --source sim-teeth: the wheel simulated, default 60-2)"),
@@ -91,10 +93,11 @@ class CanToothSource(Source):
     options = (
         Option("--interface", str, "python-can interface: socketcan, pcan, vector, kvaser, virtual ..."),
         Option("--channel", str, "python-can channel, e.g. can0, PCAN_USBBUS1, 0"),
-        Option("--bitrate", int, "CAN bit rate, bit/s (where the interface sets it)"),
-        Option("--data-bitrate", int, "CAN FD data-phase bit rate, bit/s"),
-        Option("--duration", float, "stop after this much recorded time, s (default: until idle)"),
-        Option("--idle-timeout", float, "stop when no frame arrived for this long, s (default 2)", 2.0),
+        Option("--bitrate", number(int, at_least=1, unit="bit/s"), "CAN bit rate, bit/s (where the interface sets it)"),
+        Option("--data-bitrate", number(int, at_least=1, unit="bit/s"), "CAN FD data-phase bit rate, bit/s"),
+        Option("--duration", DURATION_S, "stop after this much recorded time, s (default: until idle)"),
+        Option("--idle-timeout", number(float, above=0, unit="s"),
+               "stop when no frame arrived for this long, s (default 2)", 2.0),
         *STREAM_OPTIONS,
     )
     metadata_sections = ("can", "sensors")

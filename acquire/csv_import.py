@@ -57,7 +57,7 @@ from .import_map import (
 )
 from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
 from .sources import SourceError
-from .text_table import TextTable
+from .text_table import TextTable, mapping_chunk_bytes
 
 if TYPE_CHECKING:
     from ..wheel import Wheel
@@ -130,7 +130,7 @@ class CsvSource(MappedFileSource):
     def _table(self, path: Path) -> TextTable:
         c = self.map.csv
         return TextTable(path, delimiter=c.get("delimiter"), columns=c.get("columns"), decimal=c.get("decimal", "."),
-                         skip_rows=c.get("skip_rows", 0), chunk_bytes=c.get("chunk_bytes", 1 << 20))
+                         skip_rows=c.get("skip_rows", 0), chunk_bytes=mapping_chunk_bytes(c.get("chunk_bytes")))
 
     def _edge_table(self, name: str, t: dict) -> TextTable:
         p = Path(t["file"])

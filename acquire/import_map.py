@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
+from ..number_format import number
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError
@@ -140,7 +141,8 @@ class MappedFileSource(Source):
     options = (
         Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
                dest="mapping"),
-        Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
+        Option("--block-s", number(float, at_least=1e-3, at_most=10.0, unit="s"), "data per block, s (default 0.1)",
+               0.1),
     )
     #: The tooth wheels of the test beds these files come from (sampled pickups and their edge
     #: lists alike) have an unreliable edge at the tooth before the gap.

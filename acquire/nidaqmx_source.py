@@ -22,7 +22,7 @@ import numpy as np
 
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind
 from ..recording.info import RecordingKind
-from .sources import Option, Source, SourceError
+from .sources import DURATION_S, Option, Source, SourceError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -219,7 +219,7 @@ class NidaqmxSource(Source):
     description = "NI-DAQmx counters and ADC, armed on the TDC trigger (needs the nidaqmx extra and the NI driver)"
     options = (
         Option("--daq-config", Path, "NI-DAQmx task configuration (TOML, docs/importing.md)"),
-        Option("--duration", float, "stop after this much recorded time, s (default: until Ctrl-C)"),
+        Option("--duration", DURATION_S, "stop after this much recorded time, s (default: until Ctrl-C)"),
     )
     metadata_sections = ("nidaqmx",)
 

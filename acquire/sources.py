@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from ..number_format import number
+
 if TYPE_CHECKING:
     from ..recording.info import RecordingKind
 
@@ -55,6 +57,11 @@ class SourceWarning(UserWarning):
     """A source registered through an entry point was skipped (the message names it)."""
 
 
+#: The type of a recording-length option (``--duration``) every source that has one declares
+#: (the same converter, so that the options of several sources stay one): a number of s > 0.
+DURATION_S = number(float, above=0, unit="s", name="duration")
+
+
 @dataclass(frozen=True)
 class Option:
     """One user-settable option of a source, as plain data.
@@ -67,8 +74,10 @@ class Option:
     flag : str
         Command-line spelling, ``"--idle-timeout"``.
     type : callable
-        Converter from the command-line text (``str``, ``int``, ``float``, ``Path`` ...);
-        ``bool`` declares an on/off switch whose default is ``False``.
+        Converter from the command-line text (``str``, ``Path``, a checked number of
+        :func:`crankpress.number_format.number` such as ``number(float, above=0)`` ...; a
+        ValueError it raises is the error shown for the option); ``bool`` declares an
+        on/off switch whose default is ``False``.
     help : str
         One line for ``--help``; state the unit and the default in it.
     default : object

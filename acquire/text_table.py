@@ -23,30 +23,33 @@ from pathlib import Path
 
 import numpy as np
 
+from ..number_format import NUMBER, parse_number
 from .sources import SourceError
 
-__all__ = ["TextTable", "DELIMITERS", "NUMBER", "parse_number"]
+__all__ = ["TextTable", "DELIMITERS", "NUMBER", "parse_number", "mapping_chunk_bytes"]
 
 #: Delimiter name (as a mapping may give it) -> the character; ``None`` = runs of whitespace.
 DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semicolon": ";",
               "whitespace": None, " ": None}
 _SNIFF_LINES = 20
+#: Text per block of a mapped import (``[csv] chunk_bytes``): the default, and the range a
+#: mapping may set. Below 4 KiB (a page) the per-block work outweighs the parsing (1 byte
+#: blocks take minutes for a few MB); above 64 MiB a block's text and its float columns
+#: (about 3 times the text) take hundreds of MB without reading any faster.
+CHUNK_BYTES, MIN_CHUNK_BYTES, MAX_CHUNK_BYTES = 1 << 20, 1 << 12, 1 << 26
 
-#: A number in a text table (after the decimal mark is made ``.``): optional sign, ASCII digits
-#: with an optional decimal point, optional exponent, or ``nan`` / ``inf`` / ``infinity`` (any
-#: case). It is what numpy's parsers of the fast paths accept, and what :func:`parse_number`
-#: holds every other cell to: Python's ``float()`` would also take ``1_000`` and non-ASCII digits.
-NUMBER = re.compile(r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|nan|inf|infinity)", re.IGNORECASE)
+
+def mapping_chunk_bytes(value: object) -> int:
+    """``[csv] chunk_bytes`` of a mapping (default :data:`CHUNK_BYTES`), checked against its range."""
+    if value is None:
+        return CHUNK_BYTES
+    if isinstance(value, bool) or not isinstance(value, int) or not MIN_CHUNK_BYTES <= value <= MAX_CHUNK_BYTES:
+        raise SourceError(f"mapping: csv.chunk_bytes = {value!r}; it must be a whole number of bytes from "
+                          f"{MIN_CHUNK_BYTES} to {MAX_CHUNK_BYTES} (default {CHUNK_BYTES})")
+    return value
+
 _INK = np.ones(256, dtype=bool)  # byte -> not whitespace
 _INK[[ord(c) for c in " \t\r\n\v\f"]] = False
-
-
-def parse_number(cell: str) -> float:
-    """``cell`` (surrounding spaces stripped) as a float; ValueError when it is not a :data:`NUMBER`."""
-    text = cell.strip()
-    if not NUMBER.fullmatch(text):
-        raise ValueError(f"{cell!r} is not a number")
-    return float(text)
 
 
 def _open(path: Path) -> io.TextIOWrapper:

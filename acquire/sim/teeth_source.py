@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ...number_format import number
 from ...recording.blocks import CounterBlock, TruthEncoder, TruthKinematics
 from ...recording.info import RecordingKind
 from ...wheel import Wheel, WheelError, parse_wheel
@@ -69,8 +70,9 @@ class SimTeethSource(Source):
     options = (
         *(o for o in SimTestBed.options if o.flag in _BED_FLAGS),
         Option("--crank-wheel", str, "crank wheel pattern to simulate, e.g. 36-2-1, 36-2-2-2 (default 60-2)"),
-        Option("--first-tooth-deg", float, "angle of tooth 0 (first after the reference gap) after firing TDC, "
-                                           "deg (default 78)", 78.0),
+        Option("--first-tooth-deg", number(float, unit="deg"),
+               "angle of tooth 0 (first after the reference gap) after firing TDC, "
+               "deg (default 78)", 78.0),
         Option("--can", bool, "record the wheel as an ECU's CAN tooth stream (no pressure)", False),
     )
     metadata_sections = ("engine", "sensors", "test_point", "simulator", "seed")

@@ -30,6 +30,7 @@ from crankpress.acquire.sim import sensors as sn
 from crankpress.acquire.sim.config import AdcConfig, SimConfig, SimConfigError
 from crankpress.acquire.sources import Option, Source, SourceError
 from crankpress.conventions import rpm_to_rad_s
+from crankpress.number_format import number
 from crankpress.recording.blocks import (
     AnalogBlock,
     AnalogChannel,
@@ -81,16 +82,18 @@ class SimTestBed(Source):
     kind = RecordingKind.ENCODER
     description = "the simulated test bed (engine or encoder coast-down rig), ground truth under /truth/"
     options = (
-        Option("--rpm", float, "speed set point, rpm (default 1000)", 1000.0),
-        Option("--load", float, "brake torque set point, Nm (default 10)", 10.0),
-        Option("--cycles", int, "engine cycles (720 deg) to record (default 400)", 400),
-        Option("--seed", int, "simulator seed; the same seed gives the same file (default 0)", 0),
+        Option("--rpm", number(float, above=0, unit="rpm"), "speed set point, rpm (default 1000)", 1000.0),
+        Option("--load", number(float, unit="N m"), "brake torque set point, Nm (default 10)", 10.0),
+        Option("--cycles", number(int, at_least=1), "engine cycles (720 deg) to record (default 400)", 400),
+        Option("--seed", number(int, at_least=0, at_most=2**32 - 1),
+               "simulator seed; the same seed gives the same file (default 0)", 0),
         Option("--coast-down", bool, "record the encoder coast-down rig instead of the engine", False),
         Option("--motored", bool, "fuel cut: the dynamometer drives the engine at --rpm, no combustion "
                                   "(for `crankpress tdc`; --load is then ignored)", False),
         Option("--config", Path, "simulator parameters (TOML; see `crankpress sim-config`)"),
-        Option("--sample-rate", float, f"ADC sample rate per channel, S/s (default: the --config file's, else "
-                                       f"{AdcConfig.sample_rate_hz:g}; max 2.5e6)"),
+        Option("--sample-rate", number(float, above=0, unit="S/s"),
+               f"ADC sample rate per channel, S/s (default: the --config file's, else "
+               f"{AdcConfig.sample_rate_hz:g}; 1e3 to 2.5e6)"),
     )
     metadata_sections = ("engine", "sensors", "test_point", "simulator", "seed", "trigger_angle_deg")
 
@@ -100,7 +103,10 @@ class SimTestBed(Source):
                      sample_rate: float | None = None) -> SimTestBed:
         """The test bed from its :attr:`options`: ``config`` a TOML file (``crankpress sim-config``)."""
         cfg = SimConfig() if config is None else _read_config(Path(config))
-        if sample_rate:
+        if coast_down and motored:
+            raise SourceError("--coast-down and --motored exclude each other: --coast-down records the encoder "
+                              "rig (no engine), --motored the engine driven without combustion; give one")
+        if sample_rate is not None:
             cfg = cfg.replace(adc=dataclasses.replace(cfg.adc, sample_rate_hz=sample_rate))
         mode = "coast_down" if coast_down else "motored" if motored else "test_point"
         return cls(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed, mode=mode)

@@ -72,15 +72,20 @@ PAPER = {
 
 
 def _point(text: str) -> tuple[float, float]:
+    """``RPM/NM``: a speed > 0 rpm and a finite load (the simulator's --rpm and --load)."""
+    from ..number_format import number
+
     try:
-        rpm, nm = (float(v) for v in text.split("/"))
+        rpm_text, nm_text = text.split("/")
+        return float(number(float, above=0)(rpm_text)), float(number(float)(nm_text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"test points are RPM/NM, e.g. 1000/10; got {text!r}") from None
-    return rpm, nm
+        raise argparse.ArgumentTypeError(f"test points are RPM/NM, a speed > 0 rpm and a finite load in N m, "
+                                         f"e.g. 1000/10; got {text!r}") from None
 
 
 def add_demo(sub: argparse._SubParsersAction) -> None:
     from ..model.ragd import RagdConfig
+    from .options import SEED
 
     p = sub.add_parser(
         "demo",
@@ -117,7 +122,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
                         "1500/10)")
     p.add_argument("--effort", choices=sorted(EFFORT), default="normal",
                    help="epochs and cycles of both models: quick, normal (default; the study's), thorough")
-    p.add_argument("--seed", type=int, default=RagdConfig.seed,
+    p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
                    help="simulator and weight seed (default %(default)s); the multi-condition model takes it as "
                         "its weight seed, its recordings are the study's (simulator seed 0)")
     p.add_argument("--out-dir", type=Path, default=Path("recordings/demo"), help="where recordings and models go")

@@ -11,7 +11,18 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from ..model.workflow import INPUTS
 from .engine import add_engine_option, engine_override, resolve_for
-from .options import add_command, add_input, add_inputs, add_output, add_quiet, add_write_options
+from .options import (
+    NON_NEGATIVE_INT,
+    POSITIVE_FLOAT,
+    POSITIVE_INT,
+    SEED,
+    add_command,
+    add_input,
+    add_inputs,
+    add_output,
+    add_quiet,
+    add_write_options,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -32,6 +43,14 @@ def _inputs(text: str) -> tuple[str, ...]:
     if bad or not names:
         raise argparse.ArgumentTypeError(f"inputs must be a comma list of {', '.join(INPUTS)}; got {text!r}")
     return names
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """``--seeds 0,1,2``: a comma list of seeds (each as ``--seed`` takes it)."""
+    seeds = tuple(SEED(x) for x in text.split(",") if x.strip())
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"seeds must be a comma list of whole numbers >= 0, e.g. 0,1,2; got {text!r}")
+    return seeds
 
 
 def _prior_choices() -> tuple[str, ...]:
@@ -86,28 +105,30 @@ def add_train(sub: argparse._SubParsersAction) -> None:
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure), phase_sin and phase_cos (where in the firing "
                         "interval a sample lies, from the crank angle; docs/model.md); default alpha,omega")
-    p.add_argument("--hidden", type=int, default=NarxConfig.n_hidden, help="hidden neurons (default %(default)s)")
-    p.add_argument("--input-delay", type=int, default=NarxConfig.input_delay,
+    p.add_argument("--hidden", type=POSITIVE_INT, default=NarxConfig.n_hidden,
+                   help="hidden neurons (default %(default)s)")
+    p.add_argument("--input-delay", type=NON_NEGATIVE_INT, default=NarxConfig.input_delay,
                    help="input delays d (default %(default)s)")
-    p.add_argument("--output-delay", type=int, default=NarxConfig.output_delay,
+    p.add_argument("--output-delay", type=POSITIVE_INT, default=NarxConfig.output_delay,
                    help="fed-back output delays l (default %(default)s)")
-    p.add_argument("--epochs", type=int, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
-    p.add_argument("--train-cycles", type=int, default=_default(Split.sequential, "n_train"),
+    p.add_argument("--epochs", type=POSITIVE_INT, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
+    p.add_argument("--train-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_train"),
                    help="training cycles (default %(default)s); with --schedule repeat they are the one block of "
                         "every epoch")
     p.add_argument("--schedule", choices=("repeat", "rotate"), default=RagdConfig.block_schedule,
                    help="rotate: epoch e presents block e mod n_blocks of the training cycles, blocks "
                         "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
                         "--train-cycles 10); default %(default)s; see docs/results.md for both")
-    p.add_argument("--block-cycles", type=int, default=RagdConfig.cycles_per_epoch,
+    p.add_argument("--block-cycles", type=POSITIVE_INT, default=RagdConfig.cycles_per_epoch,
                    help="cycles per block with --schedule rotate (default %(default)s)")
-    p.add_argument("--val-cycles", type=int, default=_default(Split.sequential, "n_val"),
+    p.add_argument("--val-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_val"),
                    help="validation cycles for epoch selection (default %(default)s)")
-    p.add_argument("--gap", type=int, default=_default(Split.sequential, "gap"),
+    p.add_argument("--gap", type=NON_NEGATIVE_INT, default=_default(Split.sequential, "gap"),
                    help="cycles left out between validation and the unseen test cycles (default %(default)s)")
-    p.add_argument("--mu", type=float, default=RagdConfig.mu_v,
+    p.add_argument("--mu", type=POSITIVE_FLOAT, default=RagdConfig.mu_v,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
-    p.add_argument("--seed", type=int, default=RagdConfig.seed, help="weight initialisation seed (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
+                   help="weight initialisation seed (default %(default)s)")
     p.add_argument("--prior", choices=_prior_choices(), default="auto",
                    help="what the network learns on: none (the network alone, the paper's model), lagged (a "
                         "linear inverse with accelerations 2-90 deg earlier is fitted first and the network "
@@ -163,6 +184,52 @@ def train_settings(args: argparse.Namespace) -> TrainSettings:
                          baselines=not args.no_baselines, holdout=_holdout_index(args, list(args.files)))
 
 
+#: Derivative terms RAGD updates per second on one core, (l + 1) n (m + 1) per sample: measured
+#: 6.3e8 (m = 384) to 8.5e8 (m = 24) on the development machine; the estimate takes the lower end.
+RAGD_TERMS_PER_S = 5e8
+#: Longest training ``train`` starts (above it the sizes are refused, naming the options), s.
+MAX_TRAINING_S = 24 * 3600.0
+#: Samples per engine cycle the estimate assumes: the 1 deg grid of ``process`` (default --step).
+SAMPLES_PER_CYCLE = 720
+
+
+def training_cost(args: argparse.Namespace) -> tuple[float, float]:
+    """``(seconds, bytes)`` that RAGD training with ``args``'s sizes will take, estimated before
+    any file is read: closed-loop training carries the derivatives of the last ``l + 1``
+    outputs by every weight, ``(l + 1) n (m + 1)`` numbers (n regressors, m hidden), updated
+    at every sample of the ``epochs x cycles per epoch x 720`` presented."""
+    n_inputs = len(args.inputs)
+    n = 1 + n_inputs * (args.input_delay + 1) + args.output_delay
+    terms = (args.output_delay + 1) * n * (args.hidden + 1)
+    per_epoch = args.train_cycles if args.schedule == "repeat" else min(args.block_cycles, args.train_cycles)
+    seconds = args.epochs * per_epoch * SAMPLES_PER_CYCLE * terms / RAGD_TERMS_PER_S
+    return seconds, 3 * 8.0 * terms  # the derivatives, their previous values and the sums of an epoch
+
+
+def check_training_cost(args: argparse.Namespace) -> None:
+    """Refuse sizes (--hidden, --input-delay, --output-delay, --epochs ...) whose training would
+    take more than :data:`MAX_TRAINING_S` or more than half the machine's memory, naming the
+    options and the estimate; warn (one line) above an hour."""
+    import os
+
+    seconds, nbytes = training_cost(args)
+    sizes = (f"--hidden {args.hidden}, --input-delay {args.input_delay}, --output-delay {args.output_delay}, "
+             f"--epochs {args.epochs}")
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        memory = 0
+    if memory and nbytes > memory / 2:
+        raise ValueError(f"{sizes}: the training derivatives would take about {nbytes / 2**30:.1f} GiB, more than "
+                         f"half of this machine's {memory / 2**30:.1f} GiB; use a smaller --hidden or fewer delays")
+    if seconds > MAX_TRAINING_S:
+        raise ValueError(f"{sizes}: the training would take about {seconds / 3600:.0f} h (estimated at "
+                         f"{RAGD_TERMS_PER_S:.0e} derivative terms per s), more than {MAX_TRAINING_S / 3600:.0f} h; "
+                         "use a smaller --hidden, fewer delays or fewer --epochs")
+    if seconds > 3600:
+        print(f"note: {sizes}: the training will take about {seconds / 3600:.1f} h")
+
+
 def run_train(args: argparse.Namespace) -> int:
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
@@ -172,6 +239,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     files = list(args.files)
     check_distinct(files)
+    check_training_cost(args)
     settings = train_settings(args)
     for path in bundle_paths(args.output):
         try:
@@ -457,17 +525,19 @@ def add_study(sub: argparse._SubParsersAction) -> None:
     add_output(p, "report (default %(default)s)", default=Path(s.output))
     p.add_argument("--work-dir", type=Path, default=Path(s.work_dir),
                    help="folder of the recordings (default %(default)s; existing files are reused)")
-    p.add_argument("--epochs", type=int, default=None, help=f"epochs of every training run (default {s.epochs})")
-    p.add_argument("--cycles", type=int, default=None, help=f"cycles per recorded test point (default {s.cycles})")
-    p.add_argument("--train-cycles", type=int, default=None,
+    p.add_argument("--epochs", type=POSITIVE_INT, default=None,
+                   help=f"epochs of every training run (default {s.epochs})")
+    p.add_argument("--cycles", type=POSITIVE_INT, default=None,
+                   help=f"cycles per recorded test point (default {s.cycles})")
+    p.add_argument("--train-cycles", type=POSITIVE_INT, default=None,
                    help=f"single-point training cycles, presented in rotating blocks of {s.block_cycles} "
                         f"(default {s.train_cycles})")
-    p.add_argument("--seeds", type=lambda t: tuple(int(x) for x in t.split(",")), default=None,
+    p.add_argument("--seeds", type=_seeds, default=None,
                    help=f"seeds of the spread of the key rows, comma list (default {','.join(map(str, s.seeds))})")
     p.add_argument("--engines", type=lambda t: tuple(x.strip() for x in t.split(",") if x.strip()), default=None,
                    help="simulated engines of the multi-condition model, comma list of names in "
                         f"core/cli/study.py SIM_ENGINES (default {','.join(s.engines)})")
-    p.add_argument("--jobs", type=int, default=s.jobs,
+    p.add_argument("--jobs", type=POSITIVE_INT, default=s.jobs,
                    help="worker processes, each single-threaded (default %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny settings (smoke test; numbers meaningless)")
     add_quiet(p, "no progress bars")

@@ -1,6 +1,8 @@
 """What the command modules share, declared once: how a subcommand is registered
-(:func:`add_command`) and the options of the commands that write a file
-(``-o/--output``, ``--overwrite``, ``-q/--quiet``), spelt and explained the same way everywhere.
+(:func:`add_command`), the options of the commands that write a file
+(``-o/--output``, ``--overwrite``, ``-q/--quiet``), spelt and explained the same way everywhere,
+and the checked types of numeric options (:func:`option_type`, :data:`POSITIVE_FLOAT` ...):
+a value outside its range is refused by argparse, naming the option, before any work starts.
 """
 
 from __future__ import annotations
@@ -11,8 +13,66 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..number_format import number
+
 __all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "add_quiet", "add_write_options",
-           "check_inputs", "refuses_existing"]
+           "check_inputs", "refuses_existing", "option_type", "POSITIVE_FLOAT", "FINITE_FLOAT", "POSITIVE_INT",
+           "NON_NEGATIVE_INT", "SEED", "FRACTION", "crank_step"]
+
+
+def option_type(convert: Callable[[str], Any]) -> Callable[[str], Any]:
+    """``convert`` as an argparse ``type``: its ValueError message becomes the error argparse
+    prints (``argument --rpm: 'nan': must be a finite number > 0 rpm``) instead of argparse's
+    ``invalid number value``."""
+    if convert in (str, Path) or getattr(convert, "is_option_type", False):
+        return convert
+
+    def checked(text: str) -> Any:
+        try:
+            return convert(text)
+        except (TypeError, ValueError) as exc:
+            raise argparse.ArgumentTypeError(str(exc) or f"invalid value {text!r}") from None
+
+    checked.__name__ = getattr(convert, "__name__", "value")
+    checked.is_option_type = True  # type: ignore[attr-defined]
+    return checked
+
+
+#: A finite number > 0 (rates, durations, speeds, steps).
+POSITIVE_FLOAT = option_type(number(float, above=0))
+#: A finite number (a load, an angle).
+FINITE_FLOAT = option_type(number(float))
+#: A whole number >= 1 (counts, sizes).
+POSITIVE_INT = option_type(number(int, at_least=1))
+#: A whole number >= 0 (gaps, delays).
+NON_NEGATIVE_INT = option_type(number(int, at_least=0))
+#: A random seed: a whole number from 0 to 2**32 - 1 (what numpy's generators take).
+SEED = option_type(number(int, at_least=0, at_most=2**32 - 1))
+#: A fraction: a number > 0 and <= 1.
+FRACTION = option_type(number(float, above=0, at_most=1))
+
+#: The fine crank-angle grid every analysis grid is a multiple of, deg.
+FINE_GRID_DEG = 0.1
+
+
+def crank_step(divides_deg: float, at_most_deg: float, example: str) -> Callable[[str], float]:
+    """A ``--step`` type: a crank-angle grid step in deg, a whole multiple of the 0.1 deg fine grid
+    that divides ``divides_deg`` (so the grid repeats every cycle, or every half-cycle),
+    at most ``at_most_deg``."""
+    positive = number(float, above=0, unit="deg")
+
+    def step(text: str) -> float:
+        value = float(positive(text))
+        tenths = value / FINE_GRID_DEG
+        ok = value <= at_most_deg and abs(tenths - round(tenths)) < 1e-6
+        ok = ok and abs(divides_deg / value - round(divides_deg / value)) < 1e-6
+        if not ok:
+            raise ValueError(f"{text!r}: must be a whole multiple of the {FINE_GRID_DEG:g} deg fine grid that "
+                             f"divides {divides_deg:g}, at most {at_most_deg:g} deg; e.g. {example}")
+        return value
+
+    step.__name__ = "crank step"
+    return option_type(step)
 
 
 def add_output(parser: argparse.ArgumentParser, help: str, *, required: bool = False, **kwargs: Any) -> None:

@@ -3,16 +3,34 @@
 from __future__ import annotations
 
 import argparse
-import math
 from typing import TYPE_CHECKING
 
-from .options import add_command, add_input, add_output, add_write_options
+from .options import FRACTION, add_command, add_input, add_output, add_write_options, crank_step
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from ..engine_description import EngineDescription
     from ..process.calibration import EncoderCalibration
     from ..process.tooth_calibration import ToothCalibration
     from ..recording.info import RecordingInfo
+
+
+def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = None,
+                              tooth_calibration: Path | None = None) -> None:
+    """Refuse a calibration the recording's chain would not use (it would be silently ignored):
+    ``--encoder`` is for an encoder recording, ``--tooth-calibration`` for a tooth-wheel one, and
+    an angle-domain export takes neither (its angle is the file's column)."""
+    chain = info.chain
+    takes = {"encoder": "--encoder", "teeth": "--tooth-calibration"}.get(chain)
+    source = {"encoder": "a coast-down of the encoder", "teeth": "a coast-down or an overrun of the wheel"}.get(chain)
+    what = {"encoder": "an encoder recording (/raw/encoder/)", "teeth": "a tooth-wheel recording (/raw/teeth/)",
+            "angle": "an angle-domain export (its angle is the file's column)"}[chain]
+    for flag, path in (("--encoder", encoder), ("--tooth-calibration", tooth_calibration)):
+        if path is not None and flag != takes:
+            hint = f"; it takes {takes} (from `crankpress calibrate` on {source})" if takes else \
+                "; it takes no calibration"
+            raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
 
 
 def add_calibrate(sub: argparse._SubParsersAction) -> None:
@@ -36,7 +54,7 @@ def add_calibrate(sub: argparse._SubParsersAction) -> None:
     add_output(p, "calibration table to write (.json)", required=True)
     p.add_argument("--method", choices=("coast_down", "overrun"), default="coast_down",
                    help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
-    p.add_argument("--min-speed", type=float, default=0.5,
+    p.add_argument("--min-speed", type=FRACTION, default=0.5,
                    help="use revolutions faster than this fraction of the top speed (default 0.5)")
 
 
@@ -52,8 +70,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
     check_output(args.output, inputs=(args.file,), what="a calibration")
     rec = open_recording(args.file)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
+    mode = rec.metadata.get("test_point", {}).get("mode")
     if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
         from ..process.tooth_calibration import learn_tooth_angles_from_blocks
+
+        check_calibration_method(args.method, mode, args.file)
 
         tcal = learn_tooth_angles_from_blocks(read_blocks(rec, teeth[:1]),
                                               method=args.method, source=args.file.name)
@@ -61,7 +82,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
         print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
               f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
         return 0
-    mode = rec.metadata.get("test_point", {}).get("mode")
+    if args.method != "coast_down":
+        raise ValueError(f"--method {args.method}: {args.file} is an encoder recording, calibrated from a coast-down "
+                         "of the encoder rig; --method is for a tooth-wheel recording (leave it out)")
     if mode not in (None, "coast_down"):
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
     blocks = read_counter_blocks(rec, ["/raw/encoder/rev", "/raw/encoder/deg"])
@@ -80,6 +103,25 @@ def run_calibrate(args: argparse.Namespace) -> int:
     print(f"  expected residual of the table: {cal.std_error_rms_deg:.5f} deg RMS "
           f"({cal.std_error_rms_deg / max(float(err.std()), 1e-300):.1%} of the mark errors)")
     return 0
+
+
+def check_calibration_method(method: str, mode: str | None, path: Path) -> None:
+    """Refuse ``--method overrun`` on a recording whose ``test_point.mode`` says it is not a
+    fuel cut-off: the overrun method averages whole engine cycles of an engine turning without
+    combustion (mode ``"motored"``), whose speed ripple repeats every cycle and cancels in
+    the mean; a fired test point's combustion ripple varies from cycle to cycle and would
+    be learned as tooth errors, and a coast-down is ``--method coast_down``. A recording that
+    states no mode is taken as the user says. ``--method coast_down`` on a fired or motored
+    recording only warns, as for an encoder."""
+    if method == "overrun" and mode in ("test_point", "coast_down"):
+        what = "a fired test point" if mode == "test_point" else "a coast-down (use --method coast_down)"
+        raise ValueError(f"--method overrun: {path} is {what} (test_point.mode = {mode!r}); the overrun method "
+                         "needs a fuel cut-off, the engine turning without combustion (mode 'motored': `crankpress "
+                         "record --motored`, or [operating_point] mode = \"motored\" in the engine description "
+                         "of an import)")
+    if method == "coast_down" and mode not in (None, "coast_down"):
+        print(f"warning: {path} is a {mode} recording, not a coast-down; the table may be poor "
+              "(--method overrun is for a fuel cut-off)")
 
 
 def add_process(sub: argparse._SubParsersAction) -> None:
@@ -107,7 +149,9 @@ def add_process(sub: argparse._SubParsersAction) -> None:
     add_output(p, "derived recording (default: <input>_processed.mcap)")
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/cli/test_cli_defaults.py keeps the two equal
-    p.add_argument("--step", type=float, default=1.0, help="crank-angle grid step, deg (default %(default)s)")
+    p.add_argument("--step", type=crank_step(360.0, 10.0, "1.0, or 0.5 for a finer grid"), default=1.0,
+                   help="crank-angle grid step, deg: a multiple of 0.1 that divides 360, at most 10 "
+                        "(default %(default)s)")
     from ..engine_description import PEGGING_METHODS
 
     p.add_argument("--pegging", choices=PEGGING_METHODS, default="auto",
@@ -133,12 +177,6 @@ def run_process(args: argparse.Namespace) -> int:
     from ..recording.output import check_output
     from ..recording.reader import open_recording
 
-    step = args.step
-    tenths = step * 10.0 if math.isfinite(step) else math.nan
-    if not (step > 0 and abs(tenths - round(tenths)) < 1e-9 and abs(3600.0 / round(tenths) % 1.0) < 1e-9
-            and step <= 10.0):
-        raise ValueError(f"--step must be a whole multiple of the 0.1 deg fine grid that divides 360, at most 10 deg "
-                         f"(got {args.step}); e.g. 1.0, or 0.5 for a finer grid")
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
                  overwrite=args.overwrite, what="a recording")
@@ -147,6 +185,7 @@ def run_process(args: argparse.Namespace) -> int:
     override = engine_override(args)
     rec = open_recording(args.file)
     info = RecordingInfo.from_recording(rec)
+    check_calibration_options(info, encoder=args.encoder, tooth_calibration=args.tooth_calibration)
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
     cal: EncoderCalibration | ToothCalibration | None

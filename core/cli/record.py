@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import warnings
 from collections.abc import Callable, Iterable
@@ -11,7 +10,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .engine import add_engine_option
-from .options import add_command, add_input, add_output, add_write_options, refuses_existing
+from .options import (
+    FINITE_FLOAT,
+    POSITIVE_FLOAT,
+    add_command,
+    add_input,
+    add_output,
+    add_write_options,
+    option_type,
+    refuses_existing,
+)
 from .signals import record_interruptible, say_interrupted
 
 if TYPE_CHECKING:
@@ -58,7 +66,8 @@ def _add_source_options(parser: argparse.ArgumentParser, classes: Iterable[type[
             if o.type is bool:
                 kwargs["action"] = "store_true"
             else:
-                kwargs.update(type=o.type, default=o.default, metavar=o.flag.lstrip("-").replace("-", "_").upper())
+                kwargs.update(type=option_type(o.type), default=o.default,
+                              metavar=o.flag.lstrip("-").replace("-", "_").upper())
             try:
                 group.add_argument(o.flag, **kwargs)
             except argparse.ArgumentError as exc:
@@ -100,7 +109,10 @@ def _engine_metadata(args: argparse.Namespace, source: Source, mapped: EngineDes
         extra["engine"] = desc.to_metadata(with_source=True)
     tp = test_point_section(desc, _given(args, "rpm"), _given(args, "load"))
     if tp is not None:
-        extra["test_point"] = {**source.metadata().get("test_point", {}), **tp}
+        own = source.metadata().get("test_point", {})
+        if "mode" in own and (desc is None or "mode" not in desc.operating_point):
+            tp["mode"] = own["mode"]  # the source's own mode (a motored run), not the default of --rpm
+        extra["test_point"] = {**own, **tp}
     return extra
 
 
@@ -177,6 +189,9 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     from .engine import warn_default_engine
 
     info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
+    from .process import check_calibration_options
+
+    check_calibration_options(info, encoder=args.encoder)
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
@@ -204,6 +219,9 @@ def run_record(args: argparse.Namespace) -> int:
         raise ValueError(f"--engine {args.engine}: the simulated test bed's engine is its own configuration; "
                          "write it with `crankpress sim-config -o bed.toml`, edit [engine] there and pass "
                          "--config bed.toml (--engine is for hardware sources)")
+    if args.encoder is not None and not args.process:
+        raise ValueError(f"--encoder {args.encoder}: the calibration is used by the live processing only; "
+                         "add --process, or leave it out and give it to `crankpress process` later")
     if refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
     from .viewer import block_listener, open_job_viewer
@@ -298,9 +316,9 @@ def add_import(sub: argparse._SubParsersAction) -> None:
     add_write_options(p, "output .mcap", required=True)
     g = p.add_argument_group("your engine and test point")
     add_engine_option(g, "the mapping's [engine] table")
-    g.add_argument("--rpm", type=float, default=None, action=_NotedStore,
+    g.add_argument("--rpm", type=POSITIVE_FLOAT, default=None, action=_NotedStore,
                    help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
-    g.add_argument("--load", type=float, default=None, action=_NotedStore,
+    g.add_argument("--load", type=FINITE_FLOAT, default=None, action=_NotedStore,
                    help="engine load (brake torque) of the recording, N m (overrides [operating_point] load_nm)")
     _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
 
@@ -329,10 +347,6 @@ def run_import(args: argparse.Namespace) -> int:
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if refuses_existing(args.output, args.overwrite, inputs):
         return 2
-    if args.rpm is not None and not (math.isfinite(args.rpm) and args.rpm > 0):
-        raise ValueError(f"--rpm {args.rpm}: the engine speed must be a number > 0 rpm, e.g. --rpm 1200")
-    if args.load is not None and not math.isfinite(args.load):
-        raise ValueError(f"--load {args.load}: the load must be a finite number of N m, e.g. --load 15")
     source = _import_source(args)
     mapping = getattr(source, "map", None)
     extra = _engine_metadata(args, source, getattr(mapping, "engine", None))

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .options import add_command, add_input, add_output, add_overwrite
+from .options import POSITIVE_FLOAT, POSITIVE_INT, add_command, add_input, add_output, add_overwrite, crank_step
 
 if TYPE_CHECKING:
     from ..process.tdc import FiredTdcResult, TdcResult
@@ -46,12 +46,12 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
                    "(so a large offset is found too), and -o writes a copy of it with the new offset")
     add_output(p, "engine description to write (.toml); without -o only the summary is printed")
     add_overwrite(p)
-    p.add_argument("--step", type=float, default=0.1,
+    p.add_argument("--step", type=crank_step(180.0, 1.0, "0.1 or 0.2"), default=0.1,
                    help="crank-angle grid step of the analysis, deg (default %(default)s; a multiple of 0.1 "
                         "that divides 180)")
-    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_DEG,
+    p.add_argument("--tolerance", type=POSITIVE_FLOAT, default=DEFAULT_TOLERANCE_DEG,
                    help="largest accepted difference between the two methods, deg (default %(default)s)")
-    p.add_argument("--min-cycles", type=int, default=10,
+    p.add_argument("--min-cycles", type=POSITIVE_INT, default=10,
                    help="warn when a cylinder has fewer usable cycles (default %(default)s)")
     p.add_argument("--fired", action="store_true",
                    help="estimate from fired cycles (the polytropic compression before combustion) instead of "
@@ -121,21 +121,11 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
     return "\n".join(lines)
 
 
-def _whole(x: float) -> bool:
-    return abs(x - round(x)) < 1e-6
-
-
 def run_tdc(args: argparse.Namespace) -> int:
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.tdc import TdcError, find_tdc_offset
     from ..recording.output import atomic_output, check_output
 
-    step = args.step
-    if not (math.isfinite(step) and 0 < step <= 1.0 and _whole(step / 0.1) and _whole(180.0 / step)):
-        raise ValueError(f"--step must be a multiple of 0.1 deg that divides 180, at most 1 (got {args.step}); "
-                         "e.g. 0.1 or 0.2")
-    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
-        raise ValueError(f"--tolerance must be > 0 deg (got {args.tolerance}); e.g. {DEFAULT_TOLERANCE_DEG}")
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
@@ -144,6 +134,9 @@ def run_tdc(args: argparse.Namespace) -> int:
 
     engine = load_engine(args.engine) if args.engine else None
     info = read_info(args.file)
+    from .process import check_calibration_options
+
+    check_calibration_options(info, encoder=args.encoder)
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .options import add_command, add_input, add_output
+from .options import POSITIVE_INT, add_command, add_input, add_output
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -283,7 +283,8 @@ def add_view(sub: argparse._SubParsersAction) -> None:
     add_output(p, "write the view to this .rrd file instead of a viewer")
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")
-    p.add_argument("--adc-stride", type=int, default=1, metavar="N", help="log every N-th ADC sample (default 1)")
+    p.add_argument("--adc-stride", type=POSITIVE_INT, default=1, metavar="N",
+                   help="log every N-th ADC sample (default 1)")
     p.add_argument("--reprocess", action="store_true",
                    help="run the pipeline even if the file has derived topics")
 

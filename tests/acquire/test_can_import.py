@@ -197,5 +197,6 @@ def test_a_malformed_frame_line_is_an_error_naming_the_line(tmp_path, full_logs,
     lines[k] = damage(lines[k])
     bad = tmp_path / f"bad{suffix}"
     bad.write_text("\n".join(lines) + "\n")
-    with pytest.raises(SourceError, match=rf"bad\{suffix}: line {k + 1} \('.*'\).* not a frame line of a \{suffix} log"):
+    with pytest.raises(SourceError,
+                       match=rf"bad\{suffix}: line {k + 1} \('.*'\).* not a frame line of a \{suffix} log"):
         list(CanLogSource(bad).blocks())

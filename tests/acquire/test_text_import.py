@@ -393,3 +393,19 @@ def test_the_text_mappings_of_the_docs_work(tmp_path):
     teeth = [b for b in blocks if type(b).__name__ == "ToothBlock"]
     assert sum(len(b) for b in teeth) == tooth.size and _cat(teeth, "gap").sum() == 3
     assert sum(len(b) for b in blocks if type(b).__name__ == "CounterBlock") == tooth[::58].size
+
+
+@pytest.mark.parametrize("chunk_bytes, ok", [(1, False), (4095, False), (4096, True), (1 << 26, True),
+                                             ((1 << 26) + 1, False), (10**18, False), (1.5e6, False)])
+def test_the_mappings_chunk_bytes_is_refused_outside_its_range(tmp_path, chunk_bytes, ok):
+    path = tmp_path / "e.csv"
+    path.write_text("Time [s],P [V]\n" + "".join(f"{i * 1e-4:.4f},{np.sin(i):.5f}\n" for i in range(500)))
+    m = tmp_path / "m.toml"
+    m.write_text(f'[csv]\ntime_column = "Time [s]"\nchunk_bytes = {chunk_bytes!r}\n[analog.channels.p_cyl1]\n'
+                 'column = "P [V]"\n')
+    if ok:
+        assert sum(len(b) for b in CsvSource(path, m).blocks()) == 500
+        return
+    with pytest.raises(SourceError, match=rf"mapping: csv\.chunk_bytes = {chunk_bytes!r}; it must be a whole number "
+                                          r"of bytes from 4096 to 67108864"):
+        list(CsvSource(path, m).blocks())

@@ -121,3 +121,205 @@ def test_missing_entry_is_named(tmp_path):
     path.write_text(json.dumps(doc))
     with pytest.raises(ModelFileError, match=r"missing entry 'scaling'; not a complete crankpress model file"):
         load_model(path)
+
+
+# ---- options checked up front -------------------------------------------------------------
+
+def _refused(capsys, argv, option, fragment):
+    """``argv`` stops in argparse (exit 2) with one line naming ``option`` and saying ``fragment``."""
+    from crankpress.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"argument {option}: " in err and fragment in err, err
+    return err
+
+
+@pytest.mark.parametrize("argv, option, fragment", [
+    (["record", "--sample-rate", "0"], "--sample-rate", "must be a finite number > 0 S/s"),
+    (["record", "--sample-rate=-5e4"], "--sample-rate", "> 0 S/s"),
+    (["record", "--sample-rate", "nan"], "--sample-rate", "> 0 S/s"),
+    (["record", "--sample-rate", "inf"], "--sample-rate", "> 0 S/s"),
+    (["record", "--rpm", "nan"], "--rpm", "must be a finite number > 0 rpm"),
+    (["record", "--rpm", "inf"], "--rpm", "> 0 rpm"),
+    (["record", "--load", "nan"], "--load", "must be a finite number N m"),
+    (["record", "--cycles", "0"], "--cycles", "must be a whole number >= 1"),
+    (["record", "--seed", "-1"], "--seed", "must be a whole number >= 0"),
+    (["record", "--rpm", "1_000"], "--rpm", "'1_000': must be a finite number"),
+    (["record", "--source", "can", "--duration", "0"], "--duration", "> 0 s"),
+    (["record", "--source", "can", "--idle-timeout", "-1"], "--idle-timeout", "> 0 s"),
+    (["record", "--source", "can", "--bitrate", "0"], "--bitrate", ">= 1 bit/s"),
+    (["record", "--source", "sim-teeth", "--first-tooth-deg", "nan"], "--first-tooth-deg", "finite number deg"),
+    (["import", "x.blf", "-o", "x.mcap", "--timer-hz", "nan"], "--timer-hz", "> 0 Hz"),
+    (["import", "x.csv", "-o", "x.mcap", "--block-s", "0"], "--block-s", ">= 0.001 and <= 10 s"),
+    (["import", "x.csv", "-o", "x.mcap", "--rpm", "nan"], "--rpm", "> 0"),
+    (["import", "x.csv", "-o", "x.mcap", "--load", "inf"], "--load", "finite number"),
+    (["train", "p.mcap", "-o", "m", "--gap", "-1"], "--gap", "must be a whole number >= 0"),
+    (["train", "p.mcap", "-o", "m", "--val-cycles", "0"], "--val-cycles", "must be a whole number >= 1"),
+    (["train", "p.mcap", "-o", "m", "--train-cycles", "0"], "--train-cycles", ">= 1"),
+    (["train", "p.mcap", "-o", "m", "--block-cycles", "0"], "--block-cycles", ">= 1"),
+    (["train", "p.mcap", "-o", "m", "--hidden", "0"], "--hidden", ">= 1"),
+    (["train", "p.mcap", "-o", "m", "--output-delay", "0"], "--output-delay", ">= 1"),
+    (["train", "p.mcap", "-o", "m", "--input-delay", "-1"], "--input-delay", ">= 0"),
+    (["train", "p.mcap", "-o", "m", "--epochs", "0"], "--epochs", ">= 1"),
+    (["train", "p.mcap", "-o", "m", "--mu", "nan"], "--mu", "> 0"),
+    (["study", "--jobs", "0"], "--jobs", ">= 1"),
+    (["study", "--seeds", "0,-2"], "--seeds", ">= 0"),
+    (["study", "--cycles", "0"], "--cycles", ">= 1"),
+    (["demo", "--points", "1000/nan"], "--points", "a finite load"),
+    (["demo", "--points", "0/10"], "--points", "a speed > 0 rpm"),
+    (["demo", "--seed", "-3"], "--seed", ">= 0"),
+    (["process", "r.mcap", "--step", "inf"], "--step", "finite number > 0 deg"),
+    (["process", "r.mcap", "--step", "nan"], "--step", "finite number > 0 deg"),
+    (["process", "r.mcap", "--step", "0.15"], "--step", "whole multiple of the 0.1 deg fine grid that divides 360"),
+    (["process", "r.mcap", "--step", "20"], "--step", "at most 10 deg"),
+    (["tdc", "r.mcap", "--step", "0.7"], "--step", "divides 180, at most 1 deg"),
+    (["tdc", "r.mcap", "--tolerance", "0"], "--tolerance", "> 0"),
+    (["tdc", "r.mcap", "--min-cycles", "0"], "--min-cycles", ">= 1"),
+    (["calibrate", "c.mcap", "-o", "e.json", "--min-speed", "2"], "--min-speed", "> 0 and <= 1"),
+    (["calibrate", "c.mcap", "-o", "e.json", "--min-speed", "0"], "--min-speed", "> 0 and <= 1"),
+    (["view", "r.mcap", "--adc-stride", "0"], "--adc-stride", ">= 1"),
+])
+def test_an_option_outside_its_range_is_refused_before_any_work(capsys, tmp_path, monkeypatch, argv, option,
+                                                                fragment):
+    monkeypatch.chdir(tmp_path)
+    _refused(capsys, argv, option, fragment)
+    assert list(tmp_path.iterdir()) == []  # nothing written, nothing started
+
+
+def test_good_values_at_the_edges_of_the_ranges_are_taken():
+    from crankpress.cli import build_parser
+
+    p = build_parser()
+    a = p.parse_args(["train", "p.mcap", "-o", "m", "--gap", "0", "--val-cycles", "1", "--input-delay", "0"])
+    assert (a.gap, a.val_cycles, a.input_delay) == (0, 1, 0)
+    a = p.parse_args(["calibrate", "c.mcap", "-o", "e.json", "--min-speed", "1"])
+    assert a.min_speed == 1.0
+    a = p.parse_args(["process", "r.mcap", "--step", "0.5"])
+    assert a.step == 0.5
+    a = p.parse_args(["record", "--sample-rate", "2e5", "--rpm", "650.5", "--load", "-12", "--seed", "4294967295"])
+    assert (a.sample_rate, a.rpm, a.load, a.seed) == (2e5, 650.5, -12.0, 2**32 - 1)
+    a = p.parse_args(["demo", "--points", "1200/-5", "800/0"])
+    assert a.points == [(1200.0, -5.0), (800.0, 0.0)]
+
+
+def test_every_numeric_option_of_every_command_refuses_nan(capsys):
+    """Walks ``crankpress --help``: every option that takes a number refuses "nan" in argparse."""
+    import argparse
+    from pathlib import Path
+
+    from crankpress.cli import build_parser, main
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    takes_names = {"--inputs", "--engines", "--wheel", "--crank-wheel", "--bus-channel", "--interface", "--channel",
+                   "--tooth-id", "--status-id"}  # names and CAN ids, not numbers
+    checked = []
+    for name, command in sub.choices.items():
+        for action in command._actions:
+            if not action.option_strings or action.type in (None, str, Path) or action.choices:
+                continue
+            flag = action.option_strings[-1]
+            if flag in takes_names:
+                continue
+            with pytest.raises(SystemExit):
+                main([name, flag, "nan"])
+            err = capsys.readouterr().err
+            assert f"argument {flag}: " in err, (name, flag, err)
+            checked.append(f"{name} {flag}")
+    assert len(checked) == 38, checked  # the list in the report; a new numeric option joins it
+
+
+def test_record_refuses_coast_down_with_motored(tmp_path, capsys):
+    from crankpress.cli import main
+
+    out = tmp_path / "x.mcap"
+    assert main(["record", "--coast-down", "--motored", "--cycles", "2", "-o", str(out), "-q"]) == 2
+    assert "--coast-down and --motored exclude each other" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_record_refuses_an_encoder_table_without_process(tmp_path, capsys):
+    from crankpress.cli import main
+
+    enc = tmp_path / "enc.json"
+    enc.write_text(EncoderCalibration.nominal(360).to_json())
+    assert main(["record", "--cycles", "2", "--encoder", str(enc), "-o", str(tmp_path / "x.mcap"), "-q"]) == 2
+    assert "the calibration is used by the live processing only; add --process" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["enc.json"]
+
+
+def test_train_refuses_sizes_beyond_the_machine_before_reading(tmp_path, capsys):
+    from crankpress.cli import main
+
+    p = tmp_path / "p.mcap"
+    p.write_bytes(b"not read: the sizes are refused first")
+    assert main(["train", str(p), "-o", str(tmp_path / "m"), "--hidden", "100000", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "--hidden 100000" in err and "the training would take about" in err and "more than 24 h" in err
+    hours = float(err.split("about ")[1].split(" h")[0])
+    assert 20 < hours < 2000  # 1000 epochs x 10 cycles x 720 samples x 7 x 21 x 100001 terms at 5e8 per s: 59 h
+    assert main(["train", str(p), "-o", str(tmp_path / "m"), "--hidden", "10000000", "-q"]) == 2
+    assert "GiB" in capsys.readouterr().err
+
+
+def test_the_default_training_sizes_are_cheap():
+    from crankpress.cli import build_parser
+    from crankpress.cli.model import training_cost
+
+    seconds, nbytes = training_cost(build_parser().parse_args(["train", "p.mcap", "-o", "m"]))
+    assert 10 < seconds < 600 and nbytes < 1e6  # 2.6e10 terms: about a minute
+
+
+@pytest.fixture(scope="module")
+def tooth_runs(tmp_path_factory):
+    """A fired and a motored (fuel cut-off) run of the simulated 60-2 wheel, and an encoder table."""
+    from crankpress.cli import main
+
+    d = tmp_path_factory.mktemp("teeth")
+    assert main(["record", "--source", "sim-teeth", "--rpm", "1800", "--load", "15", "--cycles", "24",
+                 "-o", str(d / "fired.mcap"), "-q"]) == 0
+    assert main(["record", "--source", "sim-teeth", "--motored", "--rpm", "2000", "--cycles", "24",
+                 "-o", str(d / "motored.mcap"), "-q"]) == 0
+    (d / "enc.json").write_text(EncoderCalibration.nominal(360).to_json())
+    return d
+
+
+def test_overrun_calibration_is_refused_on_a_fired_recording_and_taken_on_a_fuel_cut_off(tooth_runs, capsys):
+    from crankpress.cli import main
+    from crankpress.recording.reader import open_recording
+
+    d = tooth_runs
+    assert open_recording(d / "motored.mcap").metadata["test_point"]["mode"] == "motored"  # --rpm keeps the mode
+    assert main(["calibrate", str(d / "fired.mcap"), "-o", str(d / "f.json"), "--method", "overrun"]) == 2
+    err = capsys.readouterr().err
+    assert "--method overrun: " in err and "is a fired test point (test_point.mode = 'test_point')" in err
+    assert not (d / "f.json").exists()
+    assert main(["calibrate", str(d / "motored.mcap"), "-o", str(d / "m.json"), "--method", "overrun"]) == 0
+    assert "tooth angles from" in capsys.readouterr().out and (d / "m.json").exists()
+
+
+def test_overrun_is_refused_on_an_encoder_recording(tmp_path, capsys):
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.cli import main
+
+    record(SimTestBed(speed_rpm=1200, load_nm=5, cycles=3, seed=2), tmp_path / "r.mcap", progress=False)
+    assert main(["calibrate", str(tmp_path / "r.mcap"), "-o", str(tmp_path / "e.json"), "--method", "overrun"]) == 2
+    assert "is an encoder recording" in capsys.readouterr().err and not (tmp_path / "e.json").exists()
+
+
+@pytest.mark.parametrize("command", ["process", "tdc"])
+def test_an_encoder_table_on_a_tooth_recording_is_refused_naming_the_tooth_calibration(tooth_runs, capsys, command):
+    from crankpress.cli import main
+
+    d = tooth_runs
+    out = d / f"{command}_out"
+    argv = [command, str(d / "fired.mcap"), "--encoder", str(d / "enc.json"), "-o", str(out), "-q"]
+    if command == "tdc":
+        argv.remove("-q")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--encoder {d / 'enc.json'}: {d / 'fired.mcap'} is a tooth-wheel recording" in err
+    assert "it takes --tooth-calibration" in err and not out.exists()
