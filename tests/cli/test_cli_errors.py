@@ -127,10 +127,14 @@ def test_evaluate_without_baselines_says_so(tmp_path, files, capsys):
 
 
 def test_step_the_grid_cannot_take_is_refused(files, tmp_path, capsys):
-    for step in ("0", "-1", "nan", "0.7", "0.25", "7", "500"):  # > 0, on the 0.1 deg fine grid, dividing 360
-        assert main(["process", str(files / "run.mcap"), "--step", step, "-o", str(tmp_path / "o.mcap"), "-q"]) == 2
-        err = capsys.readouterr().err
-        assert err.strip().splitlines() == [err.strip()] and "--step must be a whole multiple" in err, err
+    for step in ("0", "-1", "nan", "inf", "0.7", "0.25", "7", "500"):  # > 0, on the 0.1 deg fine grid, dividing 360
+        with pytest.raises(SystemExit) as stop:  # argparse refuses it, before the file is opened
+            main(["process", str(files / "run.mcap"), f"--step={step}", "-o", str(tmp_path / "o.mcap"), "-q"])
+        assert stop.value.code == 2
+        line = capsys.readouterr().err.strip().splitlines()[-1]
+        assert line.startswith("crankpress process: error: argument --step: "), line
+        assert "must be a finite number > 0 deg" in line or "whole multiple of the 0.1 deg fine grid" in line, line
+        assert "Error" not in line  # no exception text (IndexError, "cannot convert float NaN")
     assert not (tmp_path / "o.mcap").exists()
 
 
@@ -162,9 +166,13 @@ def test_block_s_must_be_positive(tmp_path, capsys, value):
     csv, mapping = tmp_path / "scope.csv", tmp_path / "bed.toml"
     csv.write_text("time,a\n0,1\n1e-5,2\n")
     mapping.write_text("[sampled.teeth]\ncolumn = 'a'\nlow = 0.5\nhigh = 1.5\n")
-    assert main(["import", str(csv), "--map", str(mapping), "--block-s", value, "-o", str(tmp_path / "o.mcap")]) == 2
-    err = capsys.readouterr().err
-    assert err.strip() == f"error: --block-s must be > 0 s (got {float(value)}); e.g. 0.1 for 100 ms blocks", err
+    with pytest.raises(SystemExit) as stop:  # argparse refuses it, before the file is read
+        main(["import", str(csv), "--map", str(mapping), f"--block-s={value}", "-o", str(tmp_path / "o.mcap")])
+    assert stop.value.code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line == (f"crankpress import: error: argument --block-s: '{value}': must be a finite number >= 0.001 "
+                    "and <= 10 s"), line
+    assert not (tmp_path / "o.mcap").exists()
 
 
 def test_metadata_without_json_is_named(tmp_path, capsys):
