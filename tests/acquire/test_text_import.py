@@ -150,7 +150,7 @@ def test_import_blocks_do_not_depend_on_the_chunk_size(sim, tmp_path):
     t = np.arange(v.shape[0]) / fs
     path = _write(tmp_path / "e.csv", ["Time [s]", *[NAMES[c.name] for c in chans]], [t, *v.T], ",")
     got = []
-    for rows in (4099, 10**9):
+    for rows in (4099, 1 << 26):  # csv.chunk_bytes from 4 KiB to 64 MiB
         m = tmp_path / f"m{rows}.toml"
         m.write_text(f'[csv]\ntime_column = "Time [s]"\nchunk_bytes = {rows}\n' + "".join(
             f'[analog.channels.{c.name}]\ncolumn = "{NAMES[c.name]}"\n' for c in chans))
@@ -347,7 +347,7 @@ def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
     p = tmp_path / "crank.txt"
     p.write_text("t\tch\n" + "".join(f"{r[0]:.9f}\t{r[1]}\n" for r in rows))
     m = tmp_path / "m.toml"
-    m.write_text('[csv]\ntime_column = "t"\nchunk_bytes = 301\n[edges.crank]\ncolumn = "ch"\nteeth = 60\nmissing = 2\n')
+    m.write_text('[csv]\ntime_column = "t"\nchunk_bytes = 4096\n[edges.crank]\ncolumn = "ch"\nteeth = 60\nmissing = 2\n')
     blocks = list(CsvSource(p, m, block_s=0.01).blocks())
     ticks = _cat(blocks, "ticks")
     gap = _cat(blocks, "gap")
