@@ -347,7 +347,8 @@ def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
     p = tmp_path / "crank.txt"
     p.write_text("t\tch\n" + "".join(f"{r[0]:.9f}\t{r[1]}\n" for r in rows))
     m = tmp_path / "m.toml"
-    m.write_text('[csv]\ntime_column = "t"\nchunk_bytes = 4096\n[edges.crank]\ncolumn = "ch"\nteeth = 60\nmissing = 2\n')
+    m.write_text('[csv]\ntime_column = "t"\nchunk_bytes = 4096\n'
+                 '[edges.crank]\ncolumn = "ch"\nteeth = 60\nmissing = 2\n')
     blocks = list(CsvSource(p, m, block_s=0.01).blocks())
     ticks = _cat(blocks, "ticks")
     gap = _cat(blocks, "gap")

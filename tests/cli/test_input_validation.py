@@ -323,3 +323,19 @@ def test_an_encoder_table_on_a_tooth_recording_is_refused_naming_the_tooth_calib
     err = capsys.readouterr().err
     assert f"--encoder {d / 'enc.json'}: {d / 'fired.mcap'} is a tooth-wheel recording" in err
     assert "it takes --tooth-calibration" in err and not out.exists()
+
+
+def test_a_tooth_calibration_on_an_encoder_recording_is_refused(tooth_runs, tmp_path, capsys):
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.cli import main
+
+    teeth = tmp_path / "teeth.json"
+    assert main(["calibrate", str(tooth_runs / "motored.mcap"), "-o", str(teeth), "--method", "overrun"]) == 0
+    record(SimTestBed(speed_rpm=1400, load_nm=8, cycles=3, seed=5), tmp_path / "r.mcap", progress=False)
+    capsys.readouterr()
+    out = tmp_path / "r_p.mcap"
+    assert main(["process", str(tmp_path / "r.mcap"), "--tooth-calibration", str(teeth), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"--tooth-calibration {teeth}: " in err and "is an encoder recording" in err and "it takes --encoder" in err
+    assert not out.exists()
