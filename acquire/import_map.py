@@ -55,6 +55,7 @@ import numpy as np
 
 from ..documents import loads_toml
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
+from ..number_format import number
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError
@@ -165,7 +166,8 @@ class MappedFileSource(Source):
     options: tuple[Option, ...] = (
         Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
                dest="mapping"),
-        Option("--block-s", float, "data per block, s (default 0.1)", 0.1),
+        Option("--block-s", number(float, at_least=1e-3, at_most=10.0, unit="s"), "data per block, s (default 0.1)",
+               0.1),
     )
     #: The tooth wheels of the test beds these files come from (sampled pickups and their edge
     #: lists alike) have an unreliable edge at the tooth before the gap.
