@@ -99,10 +99,13 @@ def test_nesting_limit_counts_brackets_outside_strings_only():
 
 
 def test_calibrate_min_speed_above_the_top_speed_is_named(recordings, tmp_path, capsys):
-    assert main(["calibrate", str(recordings / "coast.mcap"), "--min-speed", "2", "-o", str(tmp_path / "e.json")]) \
-        == ERROR_STATUS
-    err = _one_error_line(capsys, recordings / "coast.mcap")
-    assert "only 0 revolutions above 200% of the top speed" in err
+    """--min-speed is a fraction of the top speed: 2 is refused as an option, before any work."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["calibrate", str(recordings / "coast.mcap"), "--min-speed", "2", "-o", str(tmp_path / "e.json")])
+    assert exit_.value.code == ERROR_STATUS
+    err = capsys.readouterr().err
+    assert "--min-speed" in err and "must be a finite number > 0 and <= 1" in err and "Traceback" not in err
+    assert not (tmp_path / "e.json").exists()
 
 
 @pytest.mark.parametrize(("toml", "key"), [
