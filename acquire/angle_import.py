@@ -40,9 +40,10 @@ import numpy as np
 
 from ..conventions import CYCLE_DEG
 from ..engine_description import EngineDescription
+from ..plausibility import PRESSURE_UNITS, PressureSpan
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
-from .import_map import ENGINE_SECTIONS, check_keys, mapping_engine
+from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
 from .sources import Option, Source, SourceError
 from .text_table import TextTable
 
@@ -53,8 +54,6 @@ else:  # pragma: no cover
 
 __all__ = ["AngleSource", "AngleMap", "load_angle_map", "is_angle_mapping", "PRESSURE_UNITS"]
 
-#: Pressure units of a channel's ``unit`` -> bar.
-PRESSURE_UNITS = {"bar": 1.0, "mbar": 1e-3, "kPa": 1e-2, "MPa": 10.0, "Pa": 1e-5, "psi": 0.0689475729}
 #: Angle units of ``[angle] unit`` -> deg.
 ANGLE_UNITS = {"deg": 1.0, "rad": 180.0 / math.pi}
 #: Largest angle step, deg: coarser tables do not resolve combustion.
@@ -471,10 +470,13 @@ class AngleSource(Source):
 
     def blocks(self) -> Iterator:
         chans = []
-        for role, t in self.map.channels.items():
+        for j, (role, t) in enumerate(self.map.channels.items()):
             factor = PRESSURE_UNITS[t.get("unit", "bar")] * float(t.get("unit_per_volt", 1.0))
             chans.append(AnalogChannel(role, "bar", 1.0, 0.0, factor, float(t.get("unit_offset", 0.0)),
                                        str(t.get("sensor", ""))))
+            span = PressureSpan()
+            add_pressure_samples(span, chans[-1], self.values[..., j].ravel())
+            check_pressure_samples(chans[-1], span, f"{self.path}: angle.channels.{role}")
         fs = self.sample_rate_hz
         for k in range(self.n_cycles):
             first = k * self.rows_per_cycle

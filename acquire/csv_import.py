@@ -40,14 +40,19 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..plausibility import PressureSpan
 from ..recording.blocks import AnalogBlock, Marker
 from .import_map import (
     ImportMap,
     MappedFileSource,
     _wheel_of,
+    add_pressure_samples,
     analog_column,
     build_blocks,
     cam_metadata,
+    check_pressure_samples,
+    check_rate,
+    check_speed,
     glitch_us_of,
     load_map,
     sampled_cam_metadata,
@@ -162,6 +167,11 @@ class CsvSource(MappedFileSource):
             if self.time_column is not None:
                 t = self._head_time()
                 self.t_first_s = float(t[0]) if t.size else 0.0
+                step = float(np.median(np.diff(t))) if t.size > 2 else 0.0
+                if step > 0:
+                    check_rate(float(fs), 1.0 / step, f"{self.path}: csv.sample_rate_hz",
+                               f"the time column {self.time_column!r} (its median step {step:.9g} s, "
+                               f"time_unit = \"{self.map.csv.get('time_unit', 's')}\")")
             return float(fs)
         if self.time_column is None:
             raise SourceError("mapping: sampled columns need a sample rate: [csv] time_column = \"...\" or "
@@ -374,6 +384,7 @@ class _AnalogBlocks:
         self.pending: list = []
         self.first = 0  # sample index of the first pending row
         self.chans: tuple | None = None
+        self.spans: dict[str, PressureSpan] = {}  # each channel's samples so far (plausibility)
 
     def feed(self, d: dict, first_line: int) -> list:
         chans, cols = [], []
@@ -384,6 +395,9 @@ class _AnalogBlocks:
                 raise SourceError(f"{self.src.path}: line {first_line + int(np.argmax(bad))}, column {t['column']!r}: "
                                   f"{v[bad][0]} is not a finite number (analog.channels.{role})")
             chan, v = analog_column(role, t, {}, v, str(self.src.path))
+            span = self.spans.setdefault(role, PressureSpan())
+            add_pressure_samples(span, chan, v)
+            check_pressure_samples(chan, span, f"{self.src.path}: analog.channels.{role}", final=False)
             chans.append(chan)
             cols.append(v)
         self.chans = self.chans or tuple(chans)
@@ -404,6 +418,8 @@ class _AnalogBlocks:
         return b
 
     def flush(self) -> list:
+        for chan in self.chans or ():  # the direction of a trace, over the whole file
+            check_pressure_samples(chan, self.spans[chan.name], f"{self.src.path}: analog.channels.{chan.name}")
         rows = np.concatenate(self.pending) if self.pending else np.zeros((0, 0))
         self.pending = []
         return [self._block(rows)] if rows.shape[0] else []
@@ -452,6 +468,9 @@ class _EdgeList:
             self.meta["wheel_from"] = "detected" if stated_wheel(where, table) is None else "mapping"
             self.notes.append(f"{where}: {self.wheel.name} wheel ({self.meta['wheel_from']})")
             self.gap = find_gaps(self.edges, wheel=self.wheel)
+            check_speed(self.edges, self.wheel.n_teeth, f"{origin}: {where}")
+        elif self.kind == "encoder" and name == "rev":
+            check_speed(self.edges, 1, f"{origin}: {where}")
         if self.kind == "cam":
             self.meta["edge_deg"] = table.get("edge_deg")
             self.notes.append(f"{where}: cam, {self.edges.size} {self.meta['edge']} edges"

@@ -53,6 +53,14 @@ from pathlib import Path
 import numpy as np
 
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
+from ..plausibility import (
+    PlausibilityError,
+    PressureSpan,
+    median_speed_rpm,
+    pressure_unit_bar,
+    rate_problem,
+    speed_problem,
+)
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError
@@ -80,7 +88,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_engine", "build_blocks",
-           "place_counters", "counters_metadata",
+           "place_counters", "counters_metadata", "check_pressure_samples", "add_pressure_samples",
+           "check_speed", "check_rate",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
 
@@ -463,6 +472,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     """
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
     for tr in place_counters(m, read, origin=origin).trains:
+        if tr.role == "rev":
+            check_speed(tr.t_s, 1, f"{origin}: counters.rev")
         for a, b in _splits(tr.t_s, block_s):
             out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
                                     float(tr.t_s[a])))
@@ -471,12 +482,19 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         for role, t in m.analog_channels.items():
             v, props, fs = read(f"analog.channels.{role}", t)
             chan, v = analog_column(role, t, props, v, origin)
+            span = PressureSpan()
+            add_pressure_samples(span, chan, v)
+            check_pressure_samples(chan, span, f"{origin}: analog.channels.{role}")
             chans.append(chan)
             cols.append(v)
             fs_found.append(fs)
         fs = m.analog.get("sample_rate_hz") or next((f for f in fs_found if f), None)
         if fs and not (math.isfinite(float(fs)) and float(fs) > 0):
             raise SourceError(f"{origin}: analog: sample_rate_hz is {fs}; it must be > 0 Hz")
+        if m.analog.get("sample_rate_hz"):
+            for (role, _t), own in zip(m.analog_channels.items(), fs_found):
+                check_rate(float(fs), own, f"{origin}: analog.sample_rate_hz",
+                           f"the file's own rate of analog.channels.{role}")
         if not fs:
             raise SourceError(f"{origin}: analog: no sample_rate_hz in the mapping and no "
                               "wf_increment property on the channels")
@@ -491,6 +509,9 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         v, props, fs = read(f"sampled.{name}", t)
         if v.dtype.kind not in "uif":
             raise SourceError(f"{origin}: sampled.{name}: dtype {v.dtype} is not numeric")
+        if t.get("sample_rate_hz"):
+            check_rate(float(t["sample_rate_hz"]), fs, f"{origin}: sampled.{name}.sample_rate_hz",
+                       "the file's own rate of that channel")
         fs = float(t.get("sample_rate_hz") or fs or 0.0)
         if not (fs > 0 and math.isfinite(fs)):
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
@@ -506,6 +527,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         if kind == "teeth" and t.get("merge_split_teeth", True):
             edges, _ = merge_split_teeth(edges)
         wheel = _wheel_of(origin, name, t, edges) if kind == "teeth" else None
+        if wheel is not None or name == "rev":
+            check_speed(edges, wheel.n_teeth if wheel is not None else 1, f"{origin}: sampled.{name}")
         timer = float(t.get("timer_hz", 80e6))
         if not (timer > 0 and math.isfinite(timer)):
             raise SourceError(f"{origin}: sampled.{name}: timer_hz is {timer}; it must be > 0 Hz")
@@ -739,7 +762,7 @@ def analog_column(role: str, table: dict, props: dict, values: np.ndarray, origi
     elif v.dtype != np.int16:
         raise SourceError(f"{where}: channel has dtype {v.dtype}; expected raw int16 ADC codes or "
                           "float32/float64 samples")
-    sc = {k: float(_prop(table, props, k, dflt)) for k, dflt in _SCALE_KEYS.items()}
+    sc = _scalings(where, table, props)
     step = table.get("quantise_step")
     if step is not None:
         if v.dtype == np.int16:
@@ -752,9 +775,73 @@ def analog_column(role: str, table: dict, props: dict, values: np.ndarray, origi
         v = q.astype(np.int16)
         sc["volts_per_code"] *= float(step)
     unit = str(_prop(table, props, "unit", props.get("unit_string", "")))
-    chan = AnalogChannel(role, unit, sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"],
-                         sc["unit_offset"], str(_prop(table, props, "sensor", "")))
+    if role == "cam":
+        chan = AnalogChannel(role, unit, sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"],
+                             sc["unit_offset"], str(_prop(table, props, "sensor", "")))
+        return chan, v
+    try:  # a pressure: recorded in bar, the unit's factor folded into the volts -> unit scaling
+        bar = pressure_unit_bar(unit, where, from_properties="unit" not in table)
+    except PlausibilityError as exc:
+        raise SourceError(str(exc)) from None
+    chan = AnalogChannel(role, "bar", sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"] * bar,
+                         sc["unit_offset"] * bar, str(_prop(table, props, "sensor", "")))
     return chan, v
+
+
+def _scalings(where: str, table: dict, props: dict) -> dict:
+    """The four scalings of an analogue channel (table, else channel property, else 1 / 0),
+    each a finite number and the gains not 0; else a :class:`SourceError` naming the key."""
+    sc = {}
+    for k, dflt in _SCALE_KEYS.items():
+        v = _prop(table, props, k, dflt)
+        origin = "" if k in table else " (channel property)"
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+            raise SourceError(f"{where}.{k} = {v!r}{origin}; it must be a finite number")
+        if k in ("volts_per_code", "unit_per_volt") and v == 0:
+            raise SourceError(f"{where}.{k} = 0{origin}; a gain of 0 records no signal: give the sensor's gain")
+        sc[k] = float(v)
+    return sc
+
+
+def add_pressure_samples(span: PressureSpan, chan: AnalogChannel, samples: np.ndarray) -> None:
+    """Gather ``samples`` of ``chan`` into ``span``, scaled to the channel's unit (bar), in
+    pieces of a million (no float64 copy of a whole column)."""
+    v = np.asarray(samples)
+    for a in range(0, v.shape[0], 1 << 20):
+        x = v[a:a + (1 << 20)].astype(np.float64)
+        span.add((x * chan.volts_per_code + chan.volts_offset) * chan.unit_per_volt + chan.unit_offset)
+
+
+def check_pressure_samples(chan: AnalogChannel, span: PressureSpan, where: str, *, final: bool = True) -> None:
+    """Refuse pressure samples (gathered in ``span``) that are implausible for a pressure sensor
+    (:class:`~crankpress.plausibility.PressureSpan`): the recorded samples catch a wrong gain,
+    sign or offset alike. :class:`SourceError` naming ``where`` (file and mapping table) and
+    the scaling; a cam channel is not a pressure and is not checked."""
+    if chan.name == "cam":
+        return
+    why = span.problem(cylinder=chan.name.startswith("p_cyl"), final=final)
+    if why is not None:
+        raise SourceError(f"{where}: {why} (value = (x * {chan.volts_per_code:.6g} + {chan.volts_offset:.6g}) "
+                          f"* {chan.unit_per_volt:.6g} + {chan.unit_offset:.6g} bar from volts_per_code, "
+                          "volts_offset, unit_per_volt, unit_offset and unit)")
+
+
+def check_speed(edges_s: np.ndarray, edges_per_rev: int, where: str) -> None:
+    """Refuse a crank signal whose edges give an implausible speed
+    (:func:`~crankpress.plausibility.speed_problem`): a wrong time unit, sample rate or timebase.
+    :class:`SourceError` naming ``where``."""
+    why = speed_problem(median_speed_rpm(edges_s, edges_per_rev))
+    if why is not None:
+        raise SourceError(f"{where}: {why}")
+
+
+def check_rate(stated_hz: float, own_hz: float | None, stated: str, own: str) -> None:
+    """Refuse a stated sample rate that disagrees with the file's own (``own_hz``: a time column,
+    a ``wf_increment``; None: the file says none) by more than
+    :data:`~crankpress.plausibility.RATE_TOLERANCE`; :class:`SourceError` naming both."""
+    why = rate_problem(stated_hz, float(own_hz), stated, own) if own_hz else None
+    if why is not None:
+        raise SourceError(why)
 
 
 def _splits(t_s, block_s):

@@ -1,0 +1,222 @@
+"""Plausibility rules for what a user states: pressure units and ranges, crank speed, sample
+rates, engine geometry, and an engine description against a recording's own engine.
+
+Each rule is defined here once; the importers (:mod:`crankpress.acquire.import_map`,
+``csv_import``, ``tdms_import``, ``angle_import``), the engine description's reader
+(:mod:`crankpress.engine_description`) and the command line's ``--engine`` call it. A rule
+returns the problem as a sentence (or raises :class:`PlausibilityError` with one); the
+caller names the file, table and key. The limits are physical, wide enough for every engine
+crankpress can process (four-stroke, 1 to 24 cylinders, from small single-cylinder engines
+to large medium-speed marine and power-plant engines) and far from the values a mistaken
+unit or gain gives (a factor of 10 or more, or the wrong sign).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from crankpress.engine_description import EngineDescription
+
+__all__ = ["PlausibilityError", "PRESSURE_UNITS", "VOLT_UNITS", "pressure_unit_bar", "PRESSURE_LIMIT_BAR",
+           "PressureSpan", "SPEED_RANGE_RPM", "speed_problem", "median_speed_rpm", "RATE_TOLERANCE",
+           "rate_problem", "GEOMETRY_RANGES", "geometry_problem", "engine_contradictions"]
+
+
+class PlausibilityError(ValueError):
+    """A stated value is physically implausible or contradicts the data; the message says which and why."""
+
+
+#: Pressure units of a channel's ``unit`` -> bar (1 psi = 6894.757 Pa).
+PRESSURE_UNITS = {"bar": 1.0, "mbar": 1e-3, "kPa": 1e-2, "MPa": 10.0, "Pa": 1e-5, "psi": 0.0689475729}
+#: Units a DAQ writes for a channel that still holds volts (a TDMS ``unit_string``): the mapping's
+#: ``unit_per_volt`` then gives bar. Only accepted from channel properties, never as the mapping's ``unit``.
+VOLT_UNITS = ("", "V", "Volts", "volts", "Volt")
+
+
+def pressure_unit_bar(unit: str, where: str, *, from_properties: bool = False) -> float:
+    """The factor from ``unit`` to bar (:data:`PRESSURE_UNITS`; an empty unit is bar).
+
+    ``from_properties``: the unit is a DAQ channel property, where a volt unit
+    (:data:`VOLT_UNITS`, the raw signal before the mapping's ``unit_per_volt``) also means
+    bar after scaling. Raises :class:`PlausibilityError` naming ``where`` and the accepted units.
+    """
+    if unit in PRESSURE_UNITS:
+        return PRESSURE_UNITS[unit]
+    if unit == "" or (from_properties and unit in VOLT_UNITS):
+        return 1.0
+    got = f"the channel property unit_string = {unit!r}" if from_properties else f"unit = {unit!r}"
+    raise PlausibilityError(f"{where}: {got} is not a pressure unit; use one of {', '.join(PRESSURE_UNITS)} "
+                            "(the samples after unit_per_volt / unit_offset are in this unit)")
+
+
+#: Largest recorded pressure level and span of a pressure channel, bar. Peak pressures of
+#: production and marine engines stay below 300 bar, cylinder-pressure sensors are rated up to
+#: 250-300 bar with an overload margin; 500 bar is above any of them, and a gain ten times too
+#: large exceeds it on any engine. The level bounds every sample (|p| <= 500 bar) but is no
+#: tighter: a piezoelectric sensor's charge amplifier has an arbitrary zero (pegging finds the
+#: absolute level; the simulator's relative traces sit 14 bar below zero), so an offset is
+#: only refused where no sensor chain could have put it.
+PRESSURE_LIMIT_BAR = 500.0
+#: Smallest span, bar, over which the direction of a cylinder-pressure trace is judged (a
+#: disconnected channel or a channel of noise has no direction).
+SIGN_MIN_SPAN_BAR = 1.0
+
+
+@dataclass
+class PressureSpan:
+    """The range and mean of one pressure channel's recorded samples in bar, gathered block by
+    block; :meth:`problem` says why they are implausible.
+
+    Rules: every sample within +-:data:`PRESSURE_LIMIT_BAR`, the span (max - min) at most
+    that; and a cylinder's trace peaks upwards: over whole cycles its mean lies nearer its
+    minimum than its maximum (the pressure is high only around firing TDC, some 60-100 of the
+    720 deg of a cycle, fired or motored): ``max - mean`` is 3-20 times ``mean - min`` (a
+    motored trace of 12 bar peak, 2.5 bar mean and 0.4 bar minimum: 4.5 times). A gain of the
+    wrong sign turns that round; refused is a trace whose ``mean - min`` exceeds twice
+    ``max - mean`` (a symmetric signal, neither way round, is let through).
+    """
+
+    lo_bar: float = math.inf
+    hi_bar: float = -math.inf
+    sum_bar: float = 0.0
+    n: int = 0
+
+    def add(self, values_bar: np.ndarray) -> None:
+        """Gather one block of samples (bar)."""
+        v = np.asarray(values_bar, dtype=np.float64)
+        if v.size:
+            self.lo_bar = min(self.lo_bar, float(v.min()))
+            self.hi_bar = max(self.hi_bar, float(v.max()))
+            self.sum_bar += float(v.sum())
+            self.n += v.size
+
+    def problem(self, *, cylinder: bool, final: bool = True) -> str | None:
+        """Why the samples gathered so far are implausible, else None; the direction of a
+        ``cylinder`` trace is judged when ``final`` (all samples gathered)."""
+        if not self.n:
+            return None
+        lo, hi, lim = self.lo_bar, self.hi_bar, PRESSURE_LIMIT_BAR
+        if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(self.sum_bar)):
+            return f"the scaled samples are not finite ({lo:g} .. {hi:g} bar)"
+        if lo < -lim or hi > lim or hi - lo > lim:
+            return (f"the scaled samples span {lo:.4g} .. {hi:.4g} bar, beyond the {lim:g} bar of any "
+                    "cylinder-pressure sensor; check the gain and offset and the unit")
+        mean = self.sum_bar / self.n
+        if cylinder and final and hi - lo >= SIGN_MIN_SPAN_BAR and mean - lo > 2.0 * (hi - mean):
+            return (f"the scaled samples ({lo:.4g} .. {hi:.4g} bar, mean {mean:.4g}) peak downwards: a cylinder's "
+                    "pressure peaks upwards at firing TDC; check the sign of the gain")
+        return None
+
+
+#: Plausible mean crank speed of a recording, rpm. High: 20,000 rpm is above the fastest
+#: four-stroke engines (Formula 1 engines were limited to 15,000-20,000 rpm, motorcycle engines
+#: reach about 16,000). Low: the slowest running engines, large marine engines at dead slow,
+#: turn at 20-30 rpm and a starter cranks at 100 rpm or more; below 10 rpm a revolution takes
+#: more than 6 s. A time unit or a sample rate wrong by 10x or more leaves this range on any engine.
+SPEED_RANGE_RPM = (10.0, 20_000.0)
+
+
+def median_speed_rpm(edges_s: np.ndarray, edges_per_rev: int) -> float | None:
+    """Crank speed, rpm, from the median time of one revolution of a train of ``edges_per_rev``
+    edges a revolution (edge ``k`` to edge ``k + edges_per_rev``, so any wheel pattern; a
+    standstill between runs does not move the median); None with less than a revolution."""
+    e = np.asarray(edges_s, dtype=np.float64)
+    n = int(edges_per_rev)
+    if n < 1 or e.size <= n:
+        return None
+    rev_s = float(np.median(e[n:] - e[:-n]))
+    return 60.0 / rev_s if rev_s > 0 else math.inf
+
+
+def speed_problem(speed_rpm: float | None) -> str | None:
+    """Why a crank speed (rpm) is implausible (:data:`SPEED_RANGE_RPM`), else None."""
+    if speed_rpm is None:
+        return None
+    lo, hi = SPEED_RANGE_RPM
+    if not lo <= speed_rpm <= hi:
+        return (f"its edges give a crank speed of {speed_rpm:,.0f} rpm, outside {lo:g} .. {hi:,.0f} rpm of a running "
+                "engine; check the time unit, the sample rate or timebase, and the wheel")
+    return None
+
+
+#: Largest relative difference between a stated sample rate and the file's own. Clocks of
+#: DAQ cards agree to well below 0.1 %; 2 % leaves room for a time column printed coarsely
+#: while a rate wrong by a factor (2x, 1000x) is far outside.
+RATE_TOLERANCE = 0.02
+
+
+def rate_problem(stated_hz: float, own_hz: float, stated: str, own: str) -> str | None:
+    """Why a stated sample rate disagrees with the file's own (naming both), else None."""
+    if not (math.isfinite(own_hz) and own_hz > 0):
+        return None
+    if abs(stated_hz - own_hz) > RATE_TOLERANCE * own_hz:
+        return (f"{stated} = {stated_hz:.9g} Hz disagrees with {own} ({own_hz:.9g} Hz) by "
+                f"{100 * (stated_hz / own_hz - 1):+.1f} %; remove it or correct it")
+    return None
+
+
+#: Plausible engine geometry: quantity -> (low, high). Bore and stroke, mm: from small
+#: single-cylinder four-strokes (garden tools and model engines, bores of 20-40 mm; 10 mm leaves
+#: margin) to the largest engines built (medium-speed four-strokes of 640 mm bore and 900 mm
+#: stroke, crosshead two-strokes of 960 mm bore and 3.5 m stroke). A length in m or cm entered
+#: as mm (0.079, 7.9) falls below, one in um above. Con-rod length over crank radius
+#: (``conrod / (stroke / 2)``): 2.5-5 in built engines; below 2 the rod would hit the cylinder,
+#: above 10 no engine is built. Compression ratio: 4 (the variable-ratio CFR test engine's
+#: lowest) to 40 (research engines; diesels reach 23-25).
+GEOMETRY_RANGES = {"bore_mm": (10.0, 1000.0), "stroke_mm": (10.0, 3500.0), "conrod_over_crank_radius": (2.0, 10.0),
+                   "compression_ratio": (4.0, 40.0)}
+
+
+def geometry_problem(bore_mm: float, stroke_mm: float, conrod_mm: float,
+                     compression_ratio: float) -> tuple[str, str] | None:
+    """``(quantity, why)`` of the first implausible value (:data:`GEOMETRY_RANGES`; quantity is
+    ``bore``, ``stroke``, ``conrod`` or ``compression_ratio``), else None."""
+    (b0, b1), (s0, s1) = GEOMETRY_RANGES["bore_mm"], GEOMETRY_RANGES["stroke_mm"]
+    (r0, r1), (c0, c1) = GEOMETRY_RANGES["conrod_over_crank_radius"], GEOMETRY_RANGES["compression_ratio"]
+    if not b0 <= bore_mm <= b1:
+        return "bore", f"a bore of {bore_mm:g} mm is outside {b0:g} .. {b1:g} mm (is it in another unit?)"
+    if not s0 <= stroke_mm <= s1:
+        return "stroke", f"a stroke of {stroke_mm:g} mm is outside {s0:g} .. {s1:g} mm (is it in another unit?)"
+    ratio = conrod_mm / (stroke_mm / 2.0)
+    if not r0 <= ratio <= r1:
+        return "conrod", (f"a con-rod of {conrod_mm:g} mm is {ratio:.3g} crank radii "
+                          f"(stroke / 2 = {stroke_mm / 2:g} mm), outside {r0:g} .. {r1:g} "
+                          "(the length between the pin centres, in mm)")
+    if not c0 <= compression_ratio <= c1:
+        return "compression_ratio", (f"a compression ratio of {compression_ratio:g} is outside {c0:g} .. {c1:g} "
+                                     "(the geometric ratio (V_s + V_c) / V_c)")
+    return None
+
+
+def _order_text(firing_tdc_deg: Sequence[float]) -> str:
+    """Firing order of evenly firing TDCs (``1-3-4-2``), else the TDC angles."""
+    order = [c + 1 for c, _ in sorted(enumerate(firing_tdc_deg), key=lambda it: it[1])]
+    return "firing order " + "-".join(map(str, order)) + " (firing TDCs " + \
+        ", ".join(f"{t:g}" for t in firing_tdc_deg) + " deg)"
+
+
+def engine_contradictions(stated: EngineDescription, recorded: EngineDescription | None,
+                          recorded_ppr: int | None = None, *, encoder_stated: bool = True) -> list[str]:
+    """Where a description ``stated`` contradicts a recording's own engine, one sentence each
+    naming both values: the cylinder count and the firing order (``recorded``, None when the
+    recording does not describe its engine) and the encoder's marks a revolution
+    (``recorded_ppr``, the recording's ``sensors.encoder.ppr``; compared when
+    ``encoder_stated``, i.e. the description states an ``[encoder]`` ppr)."""
+    out = []
+    if recorded is not None and not recorded.is_default:
+        gs, gr = stated.geometry, recorded.geometry
+        if gs.n_cylinders != gr.n_cylinders:
+            out.append(f"cylinders = {gs.n_cylinders}, the recording's engine has {gr.n_cylinders}")
+        elif not np.allclose(gs.firing_tdc_deg, gr.firing_tdc_deg, rtol=0.0, atol=1e-6):
+            out.append(f"{_order_text(gs.firing_tdc_deg)}, the recording's engine has "
+                       f"{_order_text(gr.firing_tdc_deg)}")
+    ppr = stated.encoder.get("ppr")
+    if encoder_stated and recorded_ppr is not None and ppr is not None and int(ppr) != int(recorded_ppr):
+        out.append(f"[encoder] ppr = {ppr}, the recording's encoder has {recorded_ppr} marks a revolution")
+    return out
