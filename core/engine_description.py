@@ -27,6 +27,7 @@ import numpy as np
 
 from crankpress.conventions import CYCLE_DEG
 from crankpress.engine import EngineGeometry
+from crankpress.plausibility import geometry_problem
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -129,6 +130,17 @@ def _number(where: str, key: str, value: Any, *, lo: float | None = None, hi: fl
     return int(value) if integer else float(value)
 
 
+def _check_geometry(where: str, bore_mm: float, stroke_mm: float, conrod_mm: float, compression_ratio: float,
+                    suffix: str) -> None:
+    """Refuse an implausible geometry (:func:`~crankpress.plausibility.geometry_problem`), naming
+    the key (``bore`` + ``suffix``, ..., ``compression_ratio``) before any volume is computed."""
+    problem = geometry_problem(bore_mm, stroke_mm, conrod_mm, compression_ratio)
+    if problem is not None:
+        quantity, why = problem
+        key = quantity if quantity == "compression_ratio" else quantity + suffix
+        raise EngineFileError(f"{where}: {key}: {why}")
+
+
 def _table(where: str, data: Any, allowed: Sequence[str]) -> dict:
     if not isinstance(data, dict):
         raise EngineFileError(f"{where} must be a table")
@@ -193,6 +205,8 @@ class EngineDescription:
     name: str = "default"
     origin: str = DEFAULT_ORIGIN
     source: EngineSource = field(default=EngineSource.DEFAULT, compare=False)
+    #: Whether the description states its ``[encoder]`` (a file's table; else the default ``ppr = 360``).
+    encoder_stated: bool = field(default=False, compare=False)
 
     def __post_init__(self) -> None:
         n = self.geometry.n_cylinders
@@ -269,6 +283,8 @@ class EngineDescription:
         try:
             lengths = {k: _number(where, k, engine.get(k, getattr(d, k)), lo=0.0)
                        for k in ("bore_m", "stroke_m", "conrod_m", "compression_ratio")}
+            _check_geometry(where, *(lengths[k] * _MM_PER_M for k in ("bore_m", "stroke_m", "conrod_m")),
+                            lengths["compression_ratio"], "_m")
             geo = EngineGeometry(**lengths, n_cylinders=n, firing_tdc_deg=tdc)
         except ValueError as exc:
             raise EngineFileError(f"{where}: {exc}") from None
@@ -329,6 +345,7 @@ class EngineDescription:
         if not 0.0 < mm["stroke_mm"] / 2.0 < mm["conrod_mm"]:
             raise EngineFileError(f"{w}: conrod_mm = {mm['conrod_mm']} must be longer than half the stroke "
                                   f"(stroke_mm / 2 = {mm['stroke_mm'] / 2})")
+        _check_geometry(w, mm["bore_mm"], mm["stroke_mm"], mm["conrod_mm"], cr, "_mm")
         geo = EngineGeometry(mm["bore_mm"] / _MM_PER_M, mm["stroke_mm"] / _MM_PER_M, mm["conrod_mm"] / _MM_PER_M,
                              cr, n, tuple(float(t) for t in tdc))
         offset = (None if "tdc_offset_deg" not in eng else
@@ -347,7 +364,8 @@ class EngineDescription:
         pegging = _pegging(f"{origin}: [pegging]", data.get("pegging", {"method": "auto"}))
         sensors = _sensors(f"{origin}: [sensors]", data.get("sensors", {}))
         op = _operating_point(f"{origin}: [operating_point]", data.get("operating_point", {}))
-        return cls(geo, offset, corr, crankcase, encoder, pegging, sensors, op, name, origin, source)
+        return cls(geo, offset, corr, crankcase, encoder, pegging, sensors, op, name, origin, source,
+                   encoder_stated="encoder" in data)
 
     def to_toml(self) -> str:
         """The description as a commented TOML file (what ``crankpress engine-config`` writes)."""

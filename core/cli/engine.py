@@ -11,23 +11,82 @@ from .options import add_command, add_input, add_output, add_overwrite
 
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
+    from ..recording.info import RecordingInfo
 
-__all__ = ["add_engine_config", "add_engine_option", "engine_override", "resolve_for", "test_point_section"]
+__all__ = ["add_engine_config", "add_engine_option", "add_engine_override", "engine_override", "check_engine",
+           "check_against", "EngineContradiction", "resolve_for", "test_point_section"]
 
 
-def add_engine_option(parser: argparse._ActionsContainer, what: str = "the recording's engine metadata") -> None:
-    """``--engine ENGINE.toml``: an engine description that overrides ``what``."""
+def add_engine_option(parser: argparse._ActionsContainer, what: str = "the recording's engine metadata", *,
+                      checked: bool = True) -> None:
+    """``--engine ENGINE.toml``: an engine description that overrides ``what``; ``checked``: it is
+    checked against a recording's own engine, and ``--engine-override`` (:func:`add_engine_override`)
+    comes with it (not on record / import, where the description becomes the recording's engine)."""
     add_input(parser, "--engine", expects="an engine description .toml (from `crankpress engine-config`)",
               help=f"engine description (TOML, docs/engine.md; `crankpress engine-config` writes one); "
                    f"overrides {what}")
+    if checked:
+        add_engine_override(parser)
 
 
-def engine_override(args: argparse.Namespace) -> EngineDescription | None:
-    """The :class:`~crankpress.engine_description.EngineDescription` of ``--engine`` (None when not given)."""
+def add_engine_override(parser: argparse._ActionsContainer) -> None:
+    """``--engine-override``: use ``--engine`` even where it contradicts the recording's own engine."""
+    parser.add_argument("--engine-override", action="store_true",
+                        help="use --engine even where it contradicts the recording's own engine (cylinders, "
+                             "firing order, encoder ppr); without it such a description is refused")
+
+
+class EngineContradiction(ValueError):
+    """An ``--engine`` description contradicts the recording's own engine (the message names both)."""
+
+
+def engine_override(args: argparse.Namespace, against: RecordingInfo | dict | None = None
+                    ) -> EngineDescription | None:
+    """The :class:`~crankpress.engine_description.EngineDescription` of ``--engine`` (None when not
+    given), checked against the engine of ``against`` (a recording's info or metadata) unless
+    ``--engine-override``: see :func:`check_engine`."""
     from ..engine_description import load_engine
 
     path = getattr(args, "engine", None)
-    return load_engine(path) if path is not None else None
+    if path is None:
+        return None
+    desc = load_engine(path)
+    if against is not None:
+        check_against(args, desc, against)
+    return desc
+
+
+def check_against(args: argparse.Namespace, desc: EngineDescription | None, against: RecordingInfo | dict) -> None:
+    """Refuse ``desc`` (the ``--engine`` of ``args``; None: nothing to check) where it contradicts
+    the engine of ``against`` (a recording's info or metadata), unless ``--engine-override``
+    (:func:`check_engine`)."""
+    if desc is None or getattr(args, "engine_override", False):
+        return
+    from ..recording.info import RecordingInfo
+
+    info = against if isinstance(against, RecordingInfo) else RecordingInfo.from_metadata(against)
+    check_engine(desc, info.engine, _recorded_ppr(info.metadata), f"--engine {args.engine}",
+                 info.name if info.path is not None else "the recording")
+
+
+def _recorded_ppr(metadata: dict) -> int | None:
+    from ..process.calibration import encoder_ppr
+
+    return encoder_ppr(metadata)
+
+
+def check_engine(desc: EngineDescription, recorded: EngineDescription | None, recorded_ppr: int | None,
+                 stated: str, recording: str) -> None:
+    """Refuse ``desc`` (``stated``, e.g. ``--engine e.toml``) where it contradicts the engine
+    ``recorded`` in ``recording`` (:func:`~crankpress.plausibility.engine_contradictions`):
+    an :class:`EngineContradiction` naming both values and ``--engine-override``."""
+    from ..plausibility import engine_contradictions
+
+    found = engine_contradictions(desc, recorded, recorded_ppr, encoder_stated=desc.encoder_stated)
+    if found:
+        raise EngineContradiction(f"{stated} contradicts the engine of {recording}: {'; '.join(found)}; correct "
+                                  "the description (or leave --engine out to use the recording's own), or pass "
+                                  "--engine-override to use it anyway")
 
 
 def resolve_for(metadata: dict, override: EngineDescription | None = None, *,

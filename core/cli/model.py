@@ -253,7 +253,7 @@ def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None
 
 def cycles_with_engine(args: argparse.Namespace, cs: CycleSet) -> CycleSet:
     """The CycleSet with the engine of ``--engine`` (else its own; a stderr warning when none)."""
-    desc, note = resolve_for(cs.metadata, engine_override(args))
+    desc, note = resolve_for(cs.metadata, engine_override(args, cs.metadata))
     return cs.with_engine(desc, note)
 
 
@@ -411,7 +411,8 @@ def run_predict(args: argparse.Namespace) -> int:
     if len(outs) > 1 or outs[0].parent != args.output.parent:
         args.output.mkdir(parents=True, exist_ok=True)
     for f, out in zip(args.files, outs, strict=True):
-        desc, note = resolve_for(load_cycles(f).metadata, engine_override(args))
+        meta = load_cycles(f).metadata
+        desc, note = resolve_for(meta, engine_override(args, meta))
         n = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
                               warn=_flagged_warning(f))
         print(f"wrote {out}: reconstructed pressure of {n} cycles")

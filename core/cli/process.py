@@ -142,11 +142,12 @@ def run_process(args: argparse.Namespace) -> int:
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
                  overwrite=args.overwrite, what="a recording")
-    from .engine import engine_override, warn_default_engine
+    from .engine import check_against, engine_override, warn_default_engine
 
     override = engine_override(args)
     rec = open_recording(args.file)
     info = RecordingInfo.from_recording(rec)
+    check_against(args, override, info)
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
     cal: EncoderCalibration | ToothCalibration | None

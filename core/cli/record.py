@@ -145,7 +145,7 @@ def add_record(sub: argparse._SubParsersAction) -> None:
     add_write_options(p, "output .mcap (default: recordings/<test point>.mcap)")
     _add_source_options(p, live.values(), lambda cls: f"--source {cls.name}: {cls.description}")
     g = p.add_argument_group("your engine (hardware sources)")
-    add_engine_option(g, "the built-in defaults (not with --source sim: its engine is its --config)")
+    add_engine_option(g, "the built-in defaults (not with --source sim: its engine is its --config)", checked=False)
     for action in p._actions:  # --rpm / --load given: a hardware source's test point (else unknown)
         if action.dest in _TEST_POINT_FLAGS and type(action) is argparse._StoreAction:
             action.__class__ = _NotedStore
@@ -297,7 +297,7 @@ def add_import(sub: argparse._SubParsersAction) -> None:
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
     add_write_options(p, "output .mcap", required=True)
     g = p.add_argument_group("your engine and test point")
-    add_engine_option(g, "the mapping's [engine] table")
+    add_engine_option(g, "the mapping's [engine] table", checked=False)
     g.add_argument("--rpm", type=float, default=None, action=_NotedStore,
                    help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
     g.add_argument("--load", type=float, default=None, action=_NotedStore,

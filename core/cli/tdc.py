@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .engine import add_engine_override
 from .options import add_command, add_input, add_output, add_overwrite
 
 if TYPE_CHECKING:
@@ -44,6 +45,7 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
     add_input(p, "--engine", expects="an engine description .toml",
               help="engine description (.toml): the TDCs are sought around its [engine] tdc_offset_deg "
                    "(so a large offset is found too), and -o writes a copy of it with the new offset")
+    add_engine_override(p)
     add_output(p, "engine description to write (.toml); without -o only the summary is printed")
     add_overwrite(p)
     p.add_argument("--step", type=float, default=0.1,
@@ -139,11 +141,13 @@ def run_tdc(args: argparse.Namespace) -> int:
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
-    from ..engine_description import load_engine, set_tdc_offset_text
+    from ..engine_description import set_tdc_offset_text
     from ..recording.info import read_info
+    from .engine import check_against, engine_override
 
-    engine = load_engine(args.engine) if args.engine else None
+    engine = engine_override(args)
     info = read_info(args.file)
+    check_against(args, engine, info)
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     if cal is None:
         print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")

@@ -170,8 +170,12 @@ def _recorded_engine(metadata: dict) -> tuple[EngineDescription, str]:
         return EngineDescription.from_metadata(section, origin=DEFAULT_ORIGIN, source=EngineSource.DEFAULT), \
             DEFAULT_ORIGIN
     desc = EngineDescription.from_metadata(section, origin=note)
-    declared = metadata.get("sensors", {}).get("encoder", {}).get("index_angle_deg") \
-        if isinstance(metadata.get("sensors"), dict) else None
+    encoder = metadata.get("sensors", {}).get("encoder", {}) if isinstance(metadata.get("sensors"), dict) else {}
+    encoder = encoder if isinstance(encoder, dict) else {}
+    declared = encoder.get("index_angle_deg")
+    ppr = encoder.get("ppr")
+    if isinstance(ppr, int) and not isinstance(ppr, bool) and ppr >= 2:  # its encoder, e.g. for `tdc -o` to write
+        desc = dataclasses.replace(desc, encoder={"ppr": ppr})
     if desc.tdc_offset_deg is None and isinstance(declared, (int, float)) and not isinstance(declared, bool):
         # a test bed that knows where it mounted its encoder's index (the simulator) states it there
         desc = dataclasses.replace(desc, tdc_offset_deg=float(declared))
