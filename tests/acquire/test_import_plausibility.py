@@ -1,0 +1,183 @@
+"""What a mapping states is checked at import: pressure units converted or refused, gains and
+offsets finite and giving a plausible pressure, stated rates agreeing with the file's own, and a
+crank speed a running engine can have."""
+
+import nptdms
+import numpy as np
+import pytest
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.csv_import import CsvSource
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.acquire.sources import SourceError
+from crankpress.acquire.tdms_import import TdmsSource
+from crankpress.cli import main
+from crankpress.plausibility import PRESSURE_UNITS, PressureSpan, median_speed_rpm
+from crankpress.recording.reader import open_recording
+from tests.helpers.own_data_files import SCOPE_FS, bench_signals, doc_files, scope_txt, write_bench_csv
+from tests.helpers.tdms import MAP, _write_tdms
+
+SCOPE_MAP = doc_files()["scope.toml"]
+BENCH_MAP = doc_files()["bench.toml"]
+
+
+@pytest.fixture(scope="module")
+def scope(tmp_path_factory):
+    """The walk-through's single-cylinder 60-2 scope export (1500 rpm, 50 kS/s, a time column in s)."""
+    d = tmp_path_factory.mktemp("plaus_scope")
+    scope_txt(d / "scope.txt")
+    return d
+
+
+@pytest.fixture(scope="module")
+def bed(tmp_path_factory):
+    """A three-cylinder simulated run at 1300 rpm (360 ppr encoder) and its TDMS export."""
+    d = tmp_path_factory.mktemp("plaus_bed")
+    cfg = SimConfig().replace(adc={"sample_rate_hz": 20e3})
+    record(SimTestBed(cfg, speed_rpm=1300.0, load_nm=12.0, cycles=6, seed=3), d / "run.mcap", progress=False)
+    _write_tdms(d / "run.tdms", open_recording(d / "run.mcap"))
+    return d
+
+
+def _import(d, mapping, capsys, data="scope.txt"):
+    (d / "m.toml").write_text(mapping)
+    out = d / "out.mcap"
+    out.unlink(missing_ok=True)
+    rc = main(["import", str(d / data), "--map", str(d / "m.toml"), "-o", str(out), "-q", "--overwrite"])
+    return rc, capsys.readouterr().err, out
+
+
+def _scaled(text, old, new):
+    assert old in text
+    return text.replace(old, new, 1)
+
+
+@pytest.mark.parametrize("gain, words", [("1500.0", "beyond the 500 bar"), ("1e12", "beyond the 500 bar"),
+                                         ("-15.0", "peak downwards")])
+def test_a_gain_that_puts_the_pressure_out_of_range_is_refused(scope, capsys, gain, words):
+    rc, err, out = _import(scope, _scaled(SCOPE_MAP, "unit_per_volt = 15.0", f"unit_per_volt = {gain}"), capsys)
+    assert rc == 2 and not out.exists()
+    assert "scope.txt: analog.channels.p_cyl1:" in err and words in err and "unit_per_volt" in err, err
+
+
+def test_a_non_finite_gain_is_refused_at_import_naming_the_key(scope, capsys):
+    rc, err, _ = _import(scope, _scaled(SCOPE_MAP, "unit_per_volt = 15.0", "unit_per_volt = nan"), capsys)
+    assert rc == 2 and "analog.channels.p_cyl1.unit_per_volt = nan" in err and "finite" in err, err
+
+
+def test_the_good_scope_export_imports_in_bar(scope, capsys):
+    rc, err, out = _import(scope, SCOPE_MAP, capsys)
+    assert rc == 0, err
+    ch = open_recording(out).blocks("/raw/adc")[0].channels[0]
+    assert (ch.unit, ch.unit_per_volt) == ("bar", 15.0)
+
+
+def test_a_psi_channel_is_recorded_in_bar(scope):
+    (scope / "psi.toml").write_text(_scaled(SCOPE_MAP, 'unit = "bar"', 'unit = "psi"')
+                                    .replace("unit_per_volt = 15.0", "unit_per_volt = 217.5"))
+    blocks = [b for b in CsvSource(scope / "scope.txt", scope / "psi.toml").blocks() if hasattr(b, "channels")]
+    ch = blocks[0].channels[0]
+    assert ch.unit == "bar" and ch.unit_per_volt == pytest.approx(217.5 * 0.0689475729, rel=1e-12)
+    assert PRESSURE_UNITS["psi"] * 14.5037738 == pytest.approx(1.0, rel=1e-8)  # 1 bar = 14.5038 psi
+
+
+def test_an_unknown_pressure_unit_is_refused_naming_the_units(scope, capsys):
+    rc, err, _ = _import(scope, _scaled(SCOPE_MAP, 'unit = "bar"', 'unit = "atm"'), capsys)
+    assert rc == 2 and "analog.channels.p_cyl1: unit = 'atm' is not a pressure unit" in err
+    assert "bar, mbar, kPa, MPa, Pa, psi" in err
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """The walk-through's four-cylinder bench CSV (sampled TDC pulse and A track) at 1300 rpm, 100 kS/s."""
+    d = tmp_path_factory.mktemp("plaus_bench")
+    write_bench_csv(d / "bench.csv", *bench_signals(100e3, speed_rpm=1300, load_nm=30, cycles=4, seed=6,
+                                                    noise_seed=1)[:4])
+    return d
+
+
+def test_a_time_unit_that_makes_the_speed_implausible_is_refused(bench, capsys):
+    rc, err, _ = _import(bench, BENCH_MAP, capsys, data="bench.csv")
+    assert rc == 0, err  # as the bench wrote it
+    rc, err, out = _import(bench, _scaled(BENCH_MAP, 'time_column = "Time [s]"',
+                                          'time_column = "Time [s]"\ntime_unit = "ms"'), capsys, data="bench.csv")
+    assert rc == 2 and not out.exists()
+    assert "bench.csv: sampled.rev: its edges give a crank speed of 1,3" in err, err  # 1000 x 1300 rpm
+    assert "rpm, outside 10 .. 20,000 rpm" in err and "time unit" in err
+
+
+def test_a_stated_rate_that_disagrees_with_the_time_column_is_refused(scope, capsys):
+    rc, err, _ = _import(scope, _scaled(SCOPE_MAP, 'time_column = "Time [s]"',
+                                        f'time_column = "Time [s]"\nsample_rate_hz = {2 * SCOPE_FS}'), capsys)
+    assert rc == 2 and f"csv.sample_rate_hz = {2 * SCOPE_FS:.9g} Hz disagrees with the time column" in err, err
+    assert f"{SCOPE_FS:.9g} Hz" in err and "+100.0 %" in err
+
+
+def test_the_stated_rate_of_the_time_column_is_accepted(scope, capsys):
+    rc, err, _ = _import(scope, _scaled(SCOPE_MAP, 'time_column = "Time [s]"',
+                                        f'time_column = "Time [s]"\nsample_rate_hz = {SCOPE_FS}'), capsys)
+    assert rc == 0, err
+
+
+def test_tdms_rate_that_disagrees_with_wf_increment_is_refused(bed, capsys):
+    rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 40000.0\n" + MAP, capsys, data="run.tdms")
+    assert rc == 2 and "analog.sample_rate_hz = 40000 Hz disagrees with the file's own rate" in err, err
+    assert "(20000 Hz)" in err
+
+
+def test_tdms_good_file_imports(bed, capsys):
+    rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 20000.0\n" + MAP, capsys, data="run.tdms")
+    assert rc == 0, err
+
+
+def test_tdms_scale_slope_that_puts_the_pressure_out_of_range_is_refused(bed):
+    """A DAQmx NI_Scale slope of 1e6 (volts per code, 1e6 times too large)."""
+    rec = open_recording(bed / "run.mcap")
+    adc = rec.blocks("/raw/adc")
+    codes = np.concatenate([b.codes for b in adc])
+    objs = [nptdms.RootObject({})]
+    for role, name in (("rev", "rev ticks"), ("deg", "deg ticks")):
+        b = rec.blocks(f"/raw/encoder/{role}")
+        objs.append(nptdms.ChannelObject("Encoder", name, np.concatenate([x.ticks for x in b]),
+                                         {"timebase_hz": b[0].timebase_hz}))
+    names = {"p_cyl1": "Cylinder 1", "p_cyl2": "Cylinder 2", "p_cyl3": "Cylinder 3", "p_man": "MAP"}
+    for j, ch in enumerate(adc[0].channels):
+        slope = 1e6 if ch.name == "p_cyl2" else ch.volts_per_code
+        props = {"wf_increment": 1.0 / adc[0].sample_rate_hz, "unit_string": "V", "NI_Number_Of_Scales": np.int32(1),
+                 "NI_Scale[0]_Scale_Type": "Linear", "NI_Scale[0]_Linear_Slope": slope,
+                 "NI_Scale[0]_Linear_Y_Intercept": ch.volts_offset, "unit_per_volt": ch.unit_per_volt}
+        objs.append(nptdms.ChannelObject("ADC", names[ch.name], np.ascontiguousarray(codes[:, j]), props))
+    with nptdms.TdmsWriter(str(bed / "slope.tdms")) as w:
+        w.write_segment(objs)
+    good = TdmsSource(bed / "slope.tdms", _write(bed, "g.toml", MAP.replace('channel = "Cylinder 2"',
+                                                                            'channel = "Cylinder 1"')))
+    assert sum(1 for _ in good.blocks()) > 0  # the other channels, the same chain: accepted
+    with pytest.raises(SourceError, match=r"slope\.tdms: analog\.channels\.p_cyl2: the scaled samples span .* "
+                                          r"beyond the 500 bar"):
+        list(TdmsSource(bed / "slope.tdms", _write(bed, "s.toml", MAP)).blocks())
+
+
+def _write(d, name, text):
+    (d / name).write_text(text)
+    return d / name
+
+
+def test_a_relative_trace_with_an_amplifier_offset_is_accepted():
+    """A piezo trace 14 bar below zero (the simulator's charge amplifier) peaks upwards: accepted."""
+    theta = np.linspace(-360, 360, 7200, endpoint=False)
+    p = 1.0 + 40.0 * np.exp(-(theta / 40.0) ** 2) - 14.0
+    span = PressureSpan()
+    span.add(p)
+    assert span.problem(cylinder=True) is None
+    span_inverted = PressureSpan()
+    span_inverted.add(-p)
+    assert "peak downwards" in span_inverted.problem(cylinder=True)
+    assert span_inverted.problem(cylinder=False) is None  # a manifold pressure has no direction rule
+
+
+def test_median_speed_of_a_wheel_with_a_gap_and_a_standstill():
+    pitch_s = 60.0 / 1300.0 / 60  # 60 positions at 1300 rpm
+    k = np.arange(600)
+    edges = np.sort(np.concatenate([(k[(k % 60) < 58]) * pitch_s, 50.0 + (k[(k % 60) < 58]) * pitch_s]))
+    assert median_speed_rpm(edges, 58) == pytest.approx(1300.0, rel=1e-9)
