@@ -202,12 +202,16 @@ def _order_text(firing_tdc_deg: Sequence[float]) -> str:
 
 
 def engine_contradictions(stated: EngineDescription, recorded: EngineDescription | None,
-                          recorded_ppr: int | None = None, *, encoder_stated: bool = True) -> list[str]:
+                          recorded_ppr: int | None = None, *, recorded_wheel: tuple[int, int, str] | None = None,
+                          encoder_stated: bool = True) -> list[str]:
     """Where a description ``stated`` contradicts a recording's own engine, one sentence each
     naming both values: the cylinder count and the firing order (``recorded``, None when the
-    recording does not describe its engine) and the encoder's marks a revolution
-    (``recorded_ppr``, the recording's ``sensors.encoder.ppr``; compared when
-    ``encoder_stated``, i.e. the description states an ``[encoder]`` ppr)."""
+    recording does not describe its engine), the encoder's marks a revolution
+    (``recorded_ppr``, the recording's ``sensors.encoder.ppr``) and a tooth wheel's positions
+    and missing teeth (``recorded_wheel``: ``(positions, missing, name)`` of the recorded
+    teeth); the last two compared when ``encoder_stated`` (the description has an
+    ``[encoder]`` table) and of the same kind (a ppr on a tooth-wheel recording is not
+    compared: it describes no sensor of it)."""
     out = []
     if recorded is not None and not recorded.is_default:
         gs, gr = stated.geometry, recorded.geometry
@@ -219,4 +223,9 @@ def engine_contradictions(stated: EngineDescription, recorded: EngineDescription
     ppr = stated.encoder.get("ppr")
     if encoder_stated and recorded_ppr is not None and ppr is not None and int(ppr) != int(recorded_ppr):
         out.append(f"[encoder] ppr = {ppr}, the recording's encoder has {recorded_ppr} marks a revolution")
+    teeth, missing = stated.encoder.get("teeth"), stated.encoder.get("missing", 0)
+    if encoder_stated and recorded_wheel is not None and teeth is not None and (
+            int(teeth), int(missing)) != tuple(recorded_wheel[:2]):
+        out.append(f"[encoder] teeth = {teeth}, missing = {missing}, the recording's wheel is {recorded_wheel[2]} "
+                   f"({recorded_wheel[0]} positions, {recorded_wheel[1]} missing)")
     return out

@@ -66,7 +66,7 @@ def check_against(args: argparse.Namespace, desc: EngineDescription | None, agai
 
     info = against if isinstance(against, RecordingInfo) else RecordingInfo.from_metadata(against)
     check_engine(desc, info.engine, _recorded_ppr(info.metadata), f"--engine {args.engine}",
-                 info.name if info.path is not None else "the recording")
+                 info.name if info.path is not None else "the recording", recorded_wheel=_recorded_wheel(info))
 
 
 def _recorded_ppr(metadata: dict) -> int | None:
@@ -75,14 +75,26 @@ def _recorded_ppr(metadata: dict) -> int | None:
     return encoder_ppr(metadata)
 
 
+def _recorded_wheel(info: RecordingInfo) -> tuple[int, int, str] | None:
+    """``(positions, missing, name)`` of the first tooth block of a tooth-wheel recording's file."""
+    if info.path is None or not info.tooth_topics:
+        return None
+    from ..recording.reader import open_recording
+
+    for _, _, block in open_recording(info.path).iter_messages([info.tooth_topics[0]]):
+        return int(block.teeth), int(block.missing), str(block.pattern or f"{block.teeth}-{block.missing}")
+    return None
+
+
 def check_engine(desc: EngineDescription, recorded: EngineDescription | None, recorded_ppr: int | None,
-                 stated: str, recording: str) -> None:
+                 stated: str, recording: str, *, recorded_wheel: tuple[int, int, str] | None = None) -> None:
     """Refuse ``desc`` (``stated``, e.g. ``--engine e.toml``) where it contradicts the engine
     ``recorded`` in ``recording`` (:func:`~crankpress.plausibility.engine_contradictions`):
     an :class:`EngineContradiction` naming both values and ``--engine-override``."""
     from ..plausibility import engine_contradictions
 
-    found = engine_contradictions(desc, recorded, recorded_ppr, encoder_stated=desc.encoder_stated)
+    found = engine_contradictions(desc, recorded, recorded_ppr, recorded_wheel=recorded_wheel,
+                                  encoder_stated=desc.encoder_stated)
     if found:
         raise EngineContradiction(f"{stated} contradicts the engine of {recording}: {'; '.join(found)}; correct "
                                   "the description (or leave --engine out to use the recording's own), or pass "

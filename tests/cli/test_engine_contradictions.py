@@ -67,3 +67,18 @@ def test_tdc_refuses_a_contradicting_description(runs, capsys):
 def test_every_command_that_checks_engine_takes_the_override(command):
     actions = {a.dest: a for a in build_parser()._subparsers._group_actions[0].choices[command]._actions}
     assert "engine" in actions and actions["engine_override"].default is False
+
+
+def test_a_wheel_that_contradicts_the_recorded_teeth_is_refused(runs, capsys):
+    teeth = runs / "teeth.mcap"
+    assert main(["record", "--source", "sim-teeth", "--crank-wheel", "60-2", "--rpm", "1500", "--cycles", "4",
+                 "-o", str(teeth), "-q"]) == 0
+    capsys.readouterr()
+    engine = _engine(runs, "w.toml", "[encoder]\nteeth = 36\nmissing = 1\n")
+    rc, out = _process(runs, "teeth.mcap", engine, capsys)
+    assert rc == 2 and "[encoder] teeth = 36, missing = 1, the recording's wheel is 60-2 (60 positions, 2 missing)" \
+        in out.err, out.err
+    rc, out = _process(runs, "teeth.mcap", _engine(runs, "w2.toml", "[encoder]\nteeth = 60\nmissing = 2\n"), capsys)
+    assert rc == 0, out.err
+    rc, out = _process(runs, "teeth.mcap", _engine(runs, "w3.toml", "[encoder]\nppr = 360\n"), capsys)
+    assert rc == 0, out.err  # a ppr describes no sensor of a tooth-wheel recording: not compared
