@@ -493,7 +493,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
             raise SourceError(f"{origin}: analog: sample_rate_hz is {fs}; it must be > 0 Hz")
         if m.analog.get("sample_rate_hz"):
             for (role, _t), own in zip(m.analog_channels.items(), fs_found):
-                check_rate(float(fs), own, f"{origin}: analog.sample_rate_hz",
+                check_rate(float(m.analog["sample_rate_hz"]), own, f"{origin}: analog.sample_rate_hz",
                            f"the file's own rate of analog.channels.{role}")
         if not fs:
             raise SourceError(f"{origin}: analog: no sample_rate_hz in the mapping and no "

@@ -79,9 +79,12 @@ def _recorded_wheel(info: RecordingInfo) -> tuple[int, int, str] | None:
     """``(positions, missing, name)`` of the first tooth block of a tooth-wheel recording's file."""
     if info.path is None or not info.tooth_topics:
         return None
+    from ..recording.blocks import ToothBlock
     from ..recording.reader import open_recording
 
     for _, _, block in open_recording(info.path).iter_messages([info.tooth_topics[0]]):
+        if not isinstance(block, ToothBlock):
+            return None
         return int(block.teeth), int(block.missing), str(block.pattern or f"{block.teeth}-{block.missing}")
     return None
 
