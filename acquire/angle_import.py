@@ -40,7 +40,7 @@ import numpy as np
 
 from ..conventions import CYCLE_DEG
 from ..engine_description import EngineDescription
-from ..plausibility import PRESSURE_UNITS, PressureSpan
+from ..plausibility import PRESSURE_UNITS, SPEED_RANGE_RPM, PressureSpan, speed_problem
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
 from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
@@ -371,6 +371,11 @@ class AngleSource(Source):
         self.values = self._values(d, cyc)  # (cycles, rows, n_ch) as in the file
         self.n_cycles = self.values.shape[0]
         self.speed_rpm, self.speed_from, self.cycle_speed_rpm = self._speed(d, cyc, speed_rpm)
+        why = speed_problem(self.speed_rpm)
+        if why is not None:
+            raise SourceError(f"{self.path}: the speed from {self.speed_from} is {self.speed_rpm:,.0f} rpm, outside "
+                              f"{SPEED_RANGE_RPM[0]:g} .. {SPEED_RANGE_RPM[1]:,.0f} rpm of a running engine; "
+                              "check its value and unit")
 
     def _cycles(self, theta: np.ndarray, cycle_col: np.ndarray | None) -> _Cycles:
         t = self.table

@@ -50,8 +50,14 @@ def pressure_unit_bar(unit: str, where: str, *, from_properties: bool = False) -
         return PRESSURE_UNITS[unit]
     if unit == "" or (from_properties and unit in VOLT_UNITS):
         return 1.0
-    got = f"the channel property unit_string = {unit!r}" if from_properties else f"unit = {unit!r}"
-    raise PlausibilityError(f"{where}: {got} is not a pressure unit; use one of {', '.join(PRESSURE_UNITS)} "
+    if from_properties:  # a DAQ's spelling ("Bar", "PSI"); the range check catches an "Mbar" read as mbar
+        folded = {k.lower(): v for k, v in PRESSURE_UNITS.items()}
+        if unit.strip().lower() in folded:
+            return folded[unit.strip().lower()]
+        raise PlausibilityError(f"{where}: the channel property unit_string = {unit!r} is not a pressure unit; "
+                                f"state the unit of the scaled samples in the mapping: unit = \"bar\" (or one of "
+                                f"{', '.join(PRESSURE_UNITS)})")
+    raise PlausibilityError(f"{where}: unit = {unit!r} is not a pressure unit; use one of {', '.join(PRESSURE_UNITS)} "
                             "(the samples after unit_per_volt / unit_offset are in this unit)")
 
 

@@ -15,7 +15,7 @@ from crankpress.acquire.tdms_import import TdmsSource
 from crankpress.cli import main
 from crankpress.plausibility import PRESSURE_UNITS, PressureSpan, median_speed_rpm
 from crankpress.recording.reader import open_recording
-from tests.helpers.own_data_files import SCOPE_FS, bench_signals, doc_files, scope_txt, write_bench_csv
+from tests.helpers.own_data_files import SCOPE_FS, angle_csv, bench_signals, doc_files, scope_txt, write_bench_csv
 from tests.helpers.tdms import MAP, _write_tdms
 
 SCOPE_MAP = doc_files()["scope.toml"]
@@ -181,3 +181,42 @@ def test_median_speed_of_a_wheel_with_a_gap_and_a_standstill():
     k = np.arange(600)
     edges = np.sort(np.concatenate([(k[(k % 60) < 58]) * pitch_s, 50.0 + (k[(k % 60) < 58]) * pitch_s]))
     assert median_speed_rpm(edges, 58) == pytest.approx(1300.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("speed, ok", [("1600", True), ("1600000", False)])
+def test_an_angle_export_at_an_implausible_speed_is_refused(tmp_path, capsys, speed, ok):
+    angle_csv(tmp_path / "export.csv")
+    mapping = _scaled(doc_files()["angle.toml"], "speed_rpm = 1600", f"speed_rpm = {speed}")
+    rc, err, _ = _import(tmp_path, mapping, capsys, data="export.csv")
+    if ok:
+        assert rc == 0, err
+    else:
+        assert rc == 2 and "the speed from mapping [angle] speed_rpm is 1,600,000 rpm, outside" in err, err
+
+
+def test_a_tdms_unit_string_is_read_as_a_daq_spells_it(bed):
+    """unit_string "PSI" (the channel's scaled unit) converts; "deg C" is refused naming the property."""
+    rec = open_recording(bed / "run.mcap")
+    adc = rec.blocks("/raw/adc")
+    codes = np.concatenate([b.codes for b in adc])
+    objs = [nptdms.RootObject({})]
+    for role, name in (("rev", "rev ticks"), ("deg", "deg ticks")):
+        b = rec.blocks(f"/raw/encoder/{role}")
+        objs.append(nptdms.ChannelObject("Encoder", name, np.concatenate([x.ticks for x in b]),
+                                         {"timebase_hz": b[0].timebase_hz}))
+    names = {"p_cyl1": "Cylinder 1", "p_cyl2": "Cylinder 2", "p_cyl3": "Cylinder 3", "p_man": "MAP"}
+    for j, ch in enumerate(adc[0].channels):
+        props = {"wf_increment": 1.0 / adc[0].sample_rate_hz, "volts_per_code": ch.volts_per_code,
+                 "volts_offset": ch.volts_offset, "unit_per_volt": ch.unit_per_volt / 0.0689475729,
+                 "unit_offset": ch.unit_offset / 0.0689475729, "unit_string": "PSI" if j < 3 else "deg C"}
+        objs.append(nptdms.ChannelObject("ADC", names[ch.name], np.ascontiguousarray(codes[:, j]), props))
+    with nptdms.TdmsWriter(str(bed / "psi.tdms")) as w:
+        w.write_segment(objs)
+    cyl = MAP[:MAP.index("[analog.channels.p_man]")]
+    blocks = [b for b in TdmsSource(bed / "psi.tdms", _write(bed, "c.toml", cyl)).blocks() if hasattr(b, "channels")]
+    got = blocks[0].channels[0]
+    want = adc[0].channels[0]
+    assert got.unit == "bar" and got.unit_per_volt == pytest.approx(want.unit_per_volt, rel=1e-12)
+    with pytest.raises(SourceError, match=r"analog\.channels\.p_man: the channel property unit_string = 'deg C' is "
+                                          r"not a pressure unit; state the unit"):
+        list(TdmsSource(bed / "psi.tdms", _write(bed, "a.toml", MAP)).blocks())
