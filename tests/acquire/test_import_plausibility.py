@@ -220,3 +220,22 @@ def test_a_tdms_unit_string_is_read_as_a_daq_spells_it(bed):
     with pytest.raises(SourceError, match=r"analog\.channels\.p_man: the channel property unit_string = 'deg C' is "
                                           r"not a pressure unit; state the unit"):
         list(TdmsSource(bed / "psi.tdms", _write(bed, "a.toml", MAP)).blocks())
+
+
+def test_a_stated_rate_of_a_coarsely_printed_time_column_is_accepted(tmp_path):
+    """150 kS/s printed to 10 us (steps of 0 and 10 us, median 10 us): the mean step agrees."""
+    fs = 150e3
+    t = np.arange(30000) / fs
+    p = 1.0 + 30.0 * np.exp(-((np.mod(t, 0.08) - 0.04) / 0.002) ** 2)  # bar, one peak per 80 ms cycle
+    rows = np.column_stack([np.round(t, 5), p])
+    with open(tmp_path / "coarse.csv", "w") as f:
+        f.write("t,p\n")
+        np.savetxt(f, rows, delimiter=",", fmt=("%.5f", "%.4f"))
+    for stated, ok in ((fs, True), (2 * fs, False)):
+        _write(tmp_path, "m.toml", f'[csv]\ntime_column = "t"\nsample_rate_hz = {stated}\n'
+                                   '[analog.channels.p_cyl1]\ncolumn = "p"\nunit = "bar"\nunit_per_volt = 1.0\n')
+        if ok:
+            assert sum(1 for _ in CsvSource(tmp_path / "coarse.csv", tmp_path / "m.toml").blocks()) > 0
+        else:
+            with pytest.raises(SourceError, match=r"csv\.sample_rate_hz = 300000 Hz disagrees with the time column"):
+                CsvSource(tmp_path / "coarse.csv", tmp_path / "m.toml")
