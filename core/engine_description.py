@@ -280,11 +280,11 @@ class EngineDescription:
         if tdc is None:
             tdc = tuple(CYCLE_DEG * i / n for i in range(n))
         tdc = tuple(_number_list(where, "firing_tdc_deg", tdc, n))
+        lengths = {k: _number(where, k, engine.get(k, getattr(d, k)), lo=0.0)
+                   for k in ("bore_m", "stroke_m", "conrod_m", "compression_ratio")}
+        _check_geometry(where, lengths["bore_m"] * _MM_PER_M, lengths["stroke_m"] * _MM_PER_M,
+                        lengths["conrod_m"] * _MM_PER_M, lengths["compression_ratio"], "_m")
         try:
-            lengths = {k: _number(where, k, engine.get(k, getattr(d, k)), lo=0.0)
-                       for k in ("bore_m", "stroke_m", "conrod_m", "compression_ratio")}
-            _check_geometry(where, lengths["bore_m"] * _MM_PER_M, lengths["stroke_m"] * _MM_PER_M,
-                            lengths["conrod_m"] * _MM_PER_M, lengths["compression_ratio"], "_m")
             geo = EngineGeometry(**lengths, n_cylinders=n, firing_tdc_deg=tdc)
         except ValueError as exc:
             raise EngineFileError(f"{where}: {exc}") from None

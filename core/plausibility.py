@@ -193,7 +193,7 @@ def geometry_problem(bore_mm: float, stroke_mm: float, conrod_mm: float,
     if not r0 <= ratio <= r1:
         return "conrod", (f"a con-rod of {conrod_mm:g} mm is {ratio:.3g} crank radii "
                           f"(stroke / 2 = {stroke_mm / 2:g} mm), outside {r0:g} .. {r1:g} "
-                          "(the length between the pin centres, in mm)")
+                          "(the length between the pin centres)")
     if not c0 <= compression_ratio <= c1:
         return "compression_ratio", (f"a compression ratio of {compression_ratio:g} is outside {c0:g} .. {c1:g} "
                                      "(the geometric ratio (V_s + V_c) / V_c)")
