@@ -795,6 +795,11 @@ def _scalings(where: str, table: dict, props: dict) -> dict:
     for k, dflt in _SCALE_KEYS.items():
         v = _prop(table, props, k, dflt)
         origin = "" if k in table else " (channel property)"
+        if isinstance(v, str) and k not in table:  # a property some writers store as text
+            try:
+                v = float(v)
+            except ValueError:
+                pass
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
             raise SourceError(f"{where}.{k} = {v!r}{origin}; it must be a finite number")
         if k in ("volts_per_code", "unit_per_volt") and v == 0:
