@@ -476,8 +476,9 @@ class AngleSource(Source):
     def blocks(self) -> Iterator:
         chans = []
         for j, (role, t) in enumerate(self.map.channels.items()):
-            factor = PRESSURE_UNITS[t.get("unit", "bar")] * float(t.get("unit_per_volt", 1.0))
-            chans.append(AnalogChannel(role, "bar", 1.0, 0.0, factor, float(t.get("unit_offset", 0.0)),
+            bar = PRESSURE_UNITS[t.get("unit", "bar")]  # value = (x * unit_per_volt + unit_offset) in unit
+            chans.append(AnalogChannel(role, "bar", 1.0, 0.0, bar * float(t.get("unit_per_volt", 1.0)),
+                                       bar * float(t.get("unit_offset", 0.0)),
                                        str(t.get("sensor", ""))))
             span = PressureSpan()
             add_pressure_samples(span, chans[-1], self.values[..., j].ravel())

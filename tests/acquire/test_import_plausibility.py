@@ -239,3 +239,14 @@ def test_a_stated_rate_of_a_coarsely_printed_time_column_is_accepted(tmp_path):
         else:
             with pytest.raises(SourceError, match=r"csv\.sample_rate_hz = 300000 Hz disagrees with the time column"):
                 CsvSource(tmp_path / "coarse.csv", tmp_path / "m.toml")
+
+
+def test_an_angle_export_offset_is_in_the_channels_unit(tmp_path):
+    """unit = "kPa" with unit_offset = 100 (kPa): the recording's offset is 1 bar."""
+    from crankpress.acquire.angle_import import AngleSource
+
+    angle_csv(tmp_path / "export.csv")
+    mapping = doc_files()["angle.toml"].replace('column = "P1 [bar]"\n',
+                                                 'column = "P1 [bar]"\nunit = "kPa"\nunit_offset = 100.0\n')
+    ch = next(iter(AngleSource(tmp_path / "export.csv", _write(tmp_path, "a.toml", mapping)).blocks())).channels[0]
+    assert (ch.unit, ch.unit_per_volt, ch.unit_offset) == ("bar", pytest.approx(0.01), pytest.approx(1.0))
