@@ -169,10 +169,10 @@ class CsvSource(MappedFileSource):
                 self.t_first_s = float(t[0]) if t.size else 0.0
                 # the column's own rate: its mean step over these rows (right for a column printed coarsely)
                 # or its median step (right across a gap), whichever is nearer the stated rate
-                steps = [float(t[-1] - t[0]) / (t.size - 1), float(np.median(np.diff(t)))] if t.size > 2 else []
-                steps = [st for st in steps if st > 0]
-                if steps:
-                    step = min(steps, key=lambda st: abs(1.0 / st - float(fs)))
+                own_steps = [float(t[-1] - t[0]) / (t.size - 1), float(np.median(np.diff(t)))] if t.size > 2 else []
+                own_steps = [st for st in own_steps if st > 0]
+                if own_steps:
+                    step = min(own_steps, key=lambda st: abs(1.0 / st - float(fs)))
                     check_rate(float(fs), 1.0 / step, f"{self.path}: csv.sample_rate_hz",
                                f"the time column {self.time_column!r} (a step of {step:.9g} s over its first "
                                f"{t.size} rows, time_unit = \"{self.map.csv.get('time_unit', 's')}\")")
