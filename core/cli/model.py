@@ -339,7 +339,7 @@ def note_unchecked(bundle: Bundle, model: Path, *, file: TextIO | None = None) -
 
 def cycles_with_engine(args: argparse.Namespace, cs: CycleSet) -> CycleSet:
     """The CycleSet with the engine of ``--engine`` (else its own; a stderr warning when none)."""
-    desc, note = resolve_for(cs.metadata, engine_override(args))
+    desc, note = resolve_for(cs.metadata, engine_override(args, cs.metadata))
     return cs.with_engine(desc, note)
 
 
@@ -530,7 +530,8 @@ def run_predict(args: argparse.Namespace) -> int:
 
     note_unchecked(load_bundle(args.model), args.model)
     for f, out in zip(args.files, outs, strict=True):
-        desc, note = resolve_for(load_cycles(f).metadata, engine_override(args))
+        meta = load_cycles(f).metadata
+        desc, note = resolve_for(meta, engine_override(args, meta))
         done = write_predictions(args.model, f, out, overwrite=args.overwrite, engine=(desc, note),
                                  warn=_flagged_warning(f))
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),

@@ -185,12 +185,13 @@ def run_process(args: argparse.Namespace) -> int:
 
     declare_output(out, "output")
     check_viewer_save(args)
-    from .engine import engine_override, warn_default_engine
+    from .engine import check_against, engine_override, warn_default_engine
 
     override = engine_override(args)
     rec = open_recording(args.file)
     info = RecordingInfo.from_recording(rec)
     check_calibration_options(info, encoder=args.encoder, tooth_calibration=args.tooth_calibration)
+    check_against(args, override, info)
     engine = override if override is not None else info.engine
     warn_default_engine(engine)
     cal: EncoderCalibration | ToothCalibration | None
