@@ -58,6 +58,13 @@ _SLOWDOWN_LIMIT = 10.0
 
 _DEG = math.pi / 180.0
 
+#: How far past the recording's end angle the crank train is integrated, deg: the last edge
+#: and truth grid point (at the end angle) then lie inside the step record.
+_END_OVERRUN_DEG = 1.0
+#: How far the pressure tables must reach beyond the angle an RK4 step starts at, deg: the
+#: step's stages look ahead by one step, 0.72 deg at 6000 rpm with the default 20 us step.
+_STEP_GUARD_DEG = 2.0
+
 
 class SimTestBed(Source):
     """Simulated engine test bed (or encoder coast-down rig).
@@ -181,8 +188,10 @@ class SimTestBed(Source):
         n_pre_rev = max(2, int(math.ceil(cfg.dyno.preroll_s * self.speed_rpm / 60.0)))
         self._theta_start_deg = self.trigger_angle_deg - 360.0 * n_pre_rev
         self._theta_end_deg = self.trigger_angle_deg + 720.0 * self.cycles
+        self._theta_stop_deg = self._theta_end_deg + _END_OVERRUN_DEG
+        # every cycle a table window can ask for (_advance never looks past the stop angle)
         self._k_first = int(min(self._cycle_of(self._theta_start_deg))) - 1
-        k_last = int(max(self._cycle_of(self._theta_end_deg + 720.0))) + 1
+        k_last = int(max(self._cycle_of(self._theta_stop_deg + _STEP_GUARD_DEG)))
         n_draw = k_last - self._k_first + 1
         rng_c = np.random.default_rng(s_cycles)
         self._soc, self._dur, self._energy = cb.draw_cycle_parameters(
@@ -255,7 +264,8 @@ class SimTestBed(Source):
         n_cyl = self.geometry.n_cylinders
         idx = np.asarray(ks) - self._k_first
         if idx.min() < 0 or idx.max() >= self._soc.shape[0]:
-            raise RuntimeError("simulator ran past the drawn cycles")
+            raise RuntimeError(f"simulator asked for engine cycles {min(ks)}..{max(ks)} beyond the drawn "
+                               f"{self._k_first}..{self._k_first + self._soc.shape[0] - 1}")
         op = self.operating_point
         if self.mode == "motored":
             p = np.repeat(self._motored_trace, idx.size * n_cyl, axis=0)
@@ -289,17 +299,21 @@ class SimTestBed(Source):
         for k in [k for k in self._tables if k < ka - 1]:
             del self._tables[k]
         tabs = np.ascontiguousarray(np.stack([self._tables[k] for k in range(ka, kb)]))
-        limit_deg = float(np.min(720.0 * (kb - 1) + self._tdc + 360.0)) - 2.0
+        limit_deg = float(np.min(720.0 * (kb - 1) + self._tdc + 360.0)) - _STEP_GUARD_DEG
         return tabs, ka, limit_deg
 
     def _advance(self, y, n_steps, stop_deg, rec):
-        """Integrate up to ``n_steps`` (extending the table window as needed).
+        """Integrate up to ``n_steps`` or until ``stop_deg`` (extending the table window as needed).
 
-        Returns (rows filled - 1, tabs, k0) with a window valid for all rows.
+        The window reaches 1.3x the angle the current speed turns in ``n_steps`` ahead, but never
+        further than ``stop_deg + _STEP_GUARD_DEG``: the integration ends in the step that crosses
+        ``stop_deg``, so tables past it are never read (and past the recording's stop angle they
+        are not drawn). Returns (rows filled - 1, tabs, k0) with a window valid for all rows.
         """
         lo = float(y[0] / _DEG)
         span = abs(float(y[1])) / _DEG * n_steps * self._h * 1.3 + 30.0
-        tabs, k0, limit = self._window(lo - 1.0, lo + span)
+        reach = stop_deg + _STEP_GUARD_DEG
+        tabs, k0, limit = self._window(lo - 1.0, min(lo + span, reach))
         done = 0
         for _ in range(_MAX_WINDOWS):
             stop = min(limit, stop_deg) * _DEG
@@ -310,7 +324,7 @@ class SimTestBed(Source):
                 raise SourceError(self._not_turning("the crank-train integration diverged (a non-finite state)"))
             if done >= n_steps or y[0] >= stop_deg * _DEG:
                 return done, tabs, k0
-            tabs, k0, limit = self._window(lo - 1.0, float(y[0] / _DEG) + span)
+            tabs, k0, limit = self._window(lo - 1.0, min(float(y[0] / _DEG) + span, reach))
         raise SourceError(self._not_turning(f"one step of {n_steps} RK4 steps ran past {_MAX_WINDOWS} "
                                             "pressure-table windows"))
 
@@ -461,7 +475,7 @@ class SimTestBed(Source):
         n_samples, step0, first = 0, 0, True
         a_deg = trig
         while True:
-            n, tabs, k0 = self._advance(y, block_steps, end_deg + 1.0, rec)
+            n, tabs, k0 = self._advance(y, block_steps, self._theta_stop_deg, rec)
             t0 = step0 * h
             last = rec[0, n] >= end_deg * _DEG
             b_deg = end_deg if last else float(rec[0, n] / _DEG)
