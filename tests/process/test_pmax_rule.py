@@ -271,7 +271,6 @@ def test_sample_step_deg_must_be_positive():
 SIX = {"n_cylinders": 6, "firing_tdc_deg": (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)}
 
 
-# (the simulator stops with "ran past the drawn cycles" on some cycle counts: 30 at 4000 rpm, 32 runs)
 @pytest.mark.parametrize("engine, rate_hz, rpm, cycles", [("six", 25e3, 3000.0, 30), ("default", 50e3, 4000.0, 32)])
 def test_simulated_recordings_with_coarse_adc_samples_against_the_truth(engine, rate_hz, rpm, cycles):
     """ADC samples 0.72 and 0.48 deg apart (25 kHz at 3000 rpm, six cylinders; 50 kHz at
