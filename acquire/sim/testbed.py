@@ -61,9 +61,9 @@ _DEG = math.pi / 180.0
 #: How far past the recording's end angle the crank train is integrated, deg: the last edge
 #: and truth grid point (at the end angle) then lie inside the step record.
 _END_OVERRUN_DEG = 1.0
-#: How far the pressure tables must reach beyond the angle an RK4 step starts at, deg: the
-#: step's stages look ahead by one step, 0.72 deg at 6000 rpm with the default 20 us step.
-_STEP_GUARD_DEG = 2.0
+#: Least reach of the pressure tables beyond the angle an RK4 step starts at, deg (the step's
+#: stages look up to one step ahead; ``SimTestBed._step_guard_deg`` is the reach of a run).
+_MIN_STEP_GUARD_DEG = 2.0
 
 
 class SimTestBed(Source):
@@ -189,9 +189,12 @@ class SimTestBed(Source):
         self._theta_start_deg = self.trigger_angle_deg - 360.0 * n_pre_rev
         self._theta_end_deg = self.trigger_angle_deg + 720.0 * self.cycles
         self._theta_stop_deg = self._theta_end_deg + _END_OVERRUN_DEG
+        # twice one step's angle at the set speed: the dynamometer holds the engine within a few
+        # per cent of it (2 deg, the least, holds up to 8300 rpm with the default 20 us step)
+        self._step_guard_deg = max(_MIN_STEP_GUARD_DEG, 2.0 * 6.0 * self.speed_rpm * h)
         # every cycle a table window can ask for (_advance never looks past the stop angle)
         self._k_first = int(min(self._cycle_of(self._theta_start_deg))) - 1
-        k_last = int(max(self._cycle_of(self._theta_stop_deg + _STEP_GUARD_DEG)))
+        k_last = int(max(self._cycle_of(self._theta_stop_deg + self._step_guard_deg)))
         n_draw = k_last - self._k_first + 1
         rng_c = np.random.default_rng(s_cycles)
         self._soc, self._dur, self._energy = cb.draw_cycle_parameters(
@@ -299,20 +302,20 @@ class SimTestBed(Source):
         for k in [k for k in self._tables if k < ka - 1]:
             del self._tables[k]
         tabs = np.ascontiguousarray(np.stack([self._tables[k] for k in range(ka, kb)]))
-        limit_deg = float(np.min(720.0 * (kb - 1) + self._tdc + 360.0)) - _STEP_GUARD_DEG
+        limit_deg = float(np.min(720.0 * (kb - 1) + self._tdc + 360.0)) - self._step_guard_deg
         return tabs, ka, limit_deg
 
     def _advance(self, y, n_steps, stop_deg, rec):
         """Integrate up to ``n_steps`` or until ``stop_deg`` (extending the table window as needed).
 
         The window reaches 1.3x the angle the current speed turns in ``n_steps`` ahead, but never
-        further than ``stop_deg + _STEP_GUARD_DEG``: the integration ends in the step that crosses
+        further than ``stop_deg`` + the step guard: the integration ends in the step that crosses
         ``stop_deg``, so tables past it are never read (and past the recording's stop angle they
         are not drawn). Returns (rows filled - 1, tabs, k0) with a window valid for all rows.
         """
         lo = float(y[0] / _DEG)
         span = abs(float(y[1])) / _DEG * n_steps * self._h * 1.3 + 30.0
-        reach = stop_deg + _STEP_GUARD_DEG
+        reach = stop_deg + self._step_guard_deg
         tabs, k0, limit = self._window(lo - 1.0, min(lo + span, reach))
         done = 0
         for _ in range(_MAX_WINDOWS):

@@ -19,12 +19,12 @@ FIRING_TDC_DEG = {1: (0.0,), 2: (0.0, 360.0), 3: (0.0, 240.0, 480.0), 4: (0.0, 1
                   5: (0.0, 144.0, 432.0, 576.0, 288.0), 6: (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)}
 
 
-def _config(n_cyl: int, preroll_s: float, index_deg: float) -> SimConfig:
+def _config(n_cyl: int, preroll_s: float, index_deg: float, step_s: float = 20e-6) -> SimConfig:
     """An ``n_cyl`` engine with a 20 kS/s ADC (a fast test; the chain does not depend on the rate)."""
     return SimConfig().replace(
         engine={"n_cylinders": n_cyl, "firing_tdc_deg": FIRING_TDC_DEG[n_cyl]},
         adc={"channels": tuple(f"p_cyl{i}" for i in range(1, n_cyl + 1)) + ("p_man",), "sample_rate_hz": 20e3},
-        dyno={"preroll_s": preroll_s}, encoder={"index_angle_deg": index_deg})
+        dyno={"preroll_s": preroll_s}, encoder={"index_angle_deg": index_deg}, crank_train={"step_s": step_s})
 
 
 # (cylinders, rpm, mode, load Nm, cycles, seed, pre-roll s, index angle deg); the first five are the
@@ -62,6 +62,17 @@ CASES = [
 def test_records_exactly_the_asked_cycles(n_cyl, rpm, mode, load_nm, cycles, seed, preroll_s, index_deg):
     tb = SimTestBed(_config(n_cyl, preroll_s, index_deg), speed_rpm=rpm, load_nm=load_nm, cycles=cycles,
                     seed=seed, mode=mode)
+    _check_cycles(tb, n_cyl, rpm, cycles)
+
+
+@pytest.mark.parametrize("n_cyl, rpm, cycles", [(3, 6000.0, 5), (6, 4500.0, 2), (1, 2400.0, 3)])
+def test_records_exactly_the_asked_cycles_with_the_coarsest_step(n_cyl, rpm, cycles):
+    """The coarsest RK4 step the configuration allows (100 us: 3.6 deg at 6000 rpm)."""
+    tb = SimTestBed(_config(n_cyl, 0.5, 0.0, step_s=100e-6), speed_rpm=rpm, load_nm=10.0, cycles=cycles, seed=1)
+    _check_cycles(tb, n_cyl, rpm, cycles)
+
+
+def _check_cycles(tb: SimTestBed, n_cyl: int, rpm: float, cycles: int) -> None:
     blocks = list(tb.blocks())
     trig = tb.trigger_angle_deg
     end_deg = trig + 720.0 * cycles
