@@ -16,6 +16,7 @@ from typing import Any
 
 from crankpress.documents import read_toml
 from crankpress.engine import EngineGeometry
+from crankpress.plausibility import GEOMETRY_RANGES
 
 __all__ = ["SimConfig", "SimConfigError"]
 
@@ -372,11 +373,12 @@ _SECTIONS: dict[str, Any] = {f.name: f.default_factory for f in dataclasses.fiel
 #: on load (:class:`SimConfigError` naming the key), before a simulation that would produce
 #: nonsense or spin for minutes on it (a 79 m bore stalls the crank train in its pre-roll).
 #: Non-finite values are refused everywhere. Every numeric field has an entry (tested).
+_BORE_MM, _STROKE_MM = GEOMETRY_RANGES["bore_mm"], GEOMETRY_RANGES["stroke_mm"]
 _BOUNDS: dict[str, tuple[float, float, str]] = {
-    "engine.bore_m": (0.02, 0.5, "bores of piston engines: 20 mm (model engines) to 500 mm (large diesels)"),
-    "engine.stroke_m": (0.02, 0.6, "strokes: 20 mm to 600 mm, as the bore"),
+    "engine.bore_m": (_BORE_MM[0] / 1e3, _BORE_MM[1] / 1e3, "the bores of an engine description (GEOMETRY_RANGES)"),
+    "engine.stroke_m": (_STROKE_MM[0] / 1e3, _STROKE_MM[1] / 1e3, "the strokes of an engine description"),
     "engine.conrod_m": (0.03, 1.5, "con-rods are 1.5-2.5 strokes long"),
-    "engine.compression_ratio": (4.0, 30.0, "4 (supercharged two-strokes) to 30 (HCCI, diesels ~23)"),
+    "engine.compression_ratio": (*GEOMETRY_RANGES["compression_ratio"], "as an engine description"),
     "engine.n_cylinders": (1, 16, "1 to 16 cylinders on one crank"),
     "engine.crankcase_pressure_bar": (0.5, 2.0, "the crankcase breathes to the atmosphere, +-1 bar"),
     "combustion.soc_mean_deg": (-60.0, 30.0, "start of combustion: 60 deg before to 30 deg after firing TDC"),
@@ -388,7 +390,7 @@ _BOUNDS: dict[str, tuple[float, float, str]] = {
     "combustion.wiebe_a": (1.0, 10.0, "Wiebe efficiency parameter: 6.9 = 99.9 % burnt"),
     "combustion.wiebe_m": (0.1, 5.0, "Wiebe shape: 0.5-3 in the literature"),
     "combustion.polytropic_n": (1.0, 1.45, "between isothermal (1) and adiabatic air (1.4)"),
-    "combustion.heat_release_efficiency": (0.05, 1.0, "a fraction of the fuel energy"),
+    "combustion.heat_release_efficiency": (0.0, 1.0, "a fraction of the fuel energy (0: no combustion, an overrun)"),
     "combustion.lhv_j_per_kg": (1.0e7, 1.5e8, "lower heating values: 20 MJ/kg (methanol) to 120 (hydrogen)"),
     "combustion.air_fuel_ratio": (2.0, 100.0, "stoichiometric methanol 6.4 to lean diesel ~70"),
     "combustion.table_step_deg": (0.01, 1.0, "finer costs memory for nothing, coarser smears the pressure rise"),

@@ -25,6 +25,8 @@ ANNOTATED_MODULES = [
     "crankpress.cli.viewer",
     "crankpress.conventions",
     "crankpress.documents",
+    "crankpress.number_format",
+    "crankpress.plausibility",
     "crankpress.engine",
     "crankpress.engine_description",
     "crankpress.wheel",
