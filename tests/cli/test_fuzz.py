@@ -1,11 +1,13 @@
 """Seeded fuzzing of every kind of file a user hands crankpress, through the real CLI.
 
-Each input kind (TDMS files, CAN logs, import mappings, calibration tables, model files,
+Each input kind (TDMS files, CSV exports, CAN logs (BLF, ASC, candump, TRC), import mappings of
+TDMS and CSV files, engine descriptions, simulator configurations, calibration tables, model files,
 raw and processed recordings) is mutated and truncated at random (seeded: a failure is
 reproducible from its case number), and the command that reads it is run in-process
-with ``crankpress.cli.main``. A case passes when the command exits 0, or exits 2 with an
-error crankpress raised on purpose: an exception class of crankpress, an ``OSError``
-naming its file, or a ``ValueError`` raised by crankpress's own code. Anything else
+with ``crankpress.cli.main``. A case passes when the command exits 0, exits 1 (it ran but
+found nothing usable, and said so), or exits 2 with an error crankpress raised on purpose: an
+exception class of crankpress, an ``OSError`` naming its file, or a ``ValueError`` raised by
+crankpress's own code. Anything else
 (``KeyError``, ``struct.error``, ``ZstdError``, a NumPy ``ValueError`` from deep inside
 ...) is a traceback a user would have seen and fails the test; so does a case that runs
 longer than ``HANG_S`` seconds. A command that fails must leave no output file behind.
@@ -88,7 +90,7 @@ def run_case(argv: list[str], outputs=(), monkeypatch=None) -> tuple[int, str]:
         if not _is_deliberate(exc):
             raise AssertionError(f"crankpress {' '.join(argv)}: a crash, not a named error: "
                                  f"{''.join(traceback.format_exception(exc))}")
-    assert status in (0, 2), (argv, status)
+    assert status in (0, 1, 2), (argv, status)
     if status != 0:
         for out in outputs:
             left = [p.name for p in Path(out).parent.glob(Path(out).name + "*")]
@@ -146,6 +148,41 @@ def mutate_toml(text: str, rng: np.random.Generator) -> str:
     return "\n".join(lines) + "\n"
 
 
+CSV_JUNK = ["", "nan", "inf", "-inf", "1_000", "x", "1e308", "-1e308", "0x10", "1,5", "\"2\"", " ", "1e-400"]
+
+
+def mutate_csv(text: str, rng: np.random.Generator) -> str:
+    """A text export with a field replaced by junk, a row dropped, repeated or moved (time going
+    back), the file cut mid-row, a field added or removed, or bytes mutated."""
+    lines = text.splitlines(keepends=True)
+    kind = int(rng.integers(0, 7))
+    if kind == 6 or len(lines) < 3:
+        return mutate_bytes(text.encode(), rng).decode("utf-8", "replace")
+    i = int(rng.integers(0, len(lines)))
+    if kind == 0:
+        fields = lines[i].rstrip("\n").split(",")
+        fields[int(rng.integers(0, len(fields)))] = CSV_JUNK[int(rng.integers(0, len(CSV_JUNK)))]
+        lines[i] = ",".join(fields) + "\n"
+    elif kind == 1:
+        del lines[i]
+    elif kind == 2:
+        lines[i:i] = lines[i:i + int(rng.integers(1, 50))]
+    elif kind == 3:
+        j = int(rng.integers(1, len(lines)))
+        lines[i], lines[j] = lines[j], lines[i]
+    elif kind == 4:
+        cut = int(rng.integers(0, len(text)))
+        return text[:cut]
+    else:
+        fields = lines[i].rstrip("\n").split(",")
+        if int(rng.integers(0, 2)) and len(fields) > 1:
+            del fields[int(rng.integers(0, len(fields)))]
+        else:
+            fields.insert(int(rng.integers(0, len(fields) + 1)), "0.5")
+        lines[i] = ",".join(fields) + "\n"
+    return "".join(lines)
+
+
 JSON_JUNK = [float("nan"), float("inf"), -1, 0, 1e308, "x", [], {}, True, None, [0.0] * 3, 7, -1e-9]
 
 
@@ -191,6 +228,7 @@ def inputs(tmp_path_factory):
     pytest.importorskip("nptdms")
     import can
     from helpers.can_logs import ecu
+    from helpers.own_data_files import BENCH_FS, bench_signals, doc_files, write_bench_csv
     from helpers.tdms import _write_tdms
 
     from crankpress.recording.reader import open_recording
@@ -218,14 +256,24 @@ def inputs(tmp_path_factory):
     mapping.write_text(re.search(r"```toml\n(.*?)```", tutorial, re.S).group(1))
     frames = ecu(False).frames()[:3000]
     logs = {}
-    for suffix, writer in ((".blf", can.BLFWriter), (".asc", can.ASCWriter)):
+    for suffix, writer in ((".blf", can.BLFWriter), (".asc", can.ASCWriter), (".log", can.CanutilsLogWriter),
+                           (".trc", can.TRCWriter)):
         logs[suffix] = d / f"vehicle{suffix}"
         w = writer(str(logs[suffix]))
         for m in frames:
             w.on_message_received(m)
         w.stop()
+    engine = d / "engine.toml"
+    assert cli.main(["engine-config", "-o", str(engine)]) == 0
+    sim = d / "sim.toml"
+    assert cli.main(["sim-config", "-o", str(sim)]) == 0
+    bench, bench_map = d / "bench.csv", d / "bench_map.toml"
+    t, enc_v, tdc_v, p_volts, _ = bench_signals(BENCH_FS, speed_rpm=1300, load_nm=30, cycles=3, seed=6, noise_seed=1)
+    write_bench_csv(bench, t, enc_v, tdc_v, p_volts)
+    bench_map.write_text(doc_files()["bench.toml"])
     return {"dir": d, "raw": raw, "short": short, "enc": enc, "proc": proc, "model": model.with_suffix(".json"),
-            "tdms": tdms, "map": mapping, "logs": logs}
+            "tdms": tdms, "map": mapping, "logs": logs, "engine": engine, "sim": sim, "bench": bench,
+            "bench_map": bench_map}
 
 
 def _cases(seed: int):
@@ -254,7 +302,7 @@ def test_fuzz_tdms_files(inputs, tmp_path, monkeypatch):
         run_case(["import", str(bad), "--map", str(inputs["map"]), "-o", str(out)], [out], monkeypatch)
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc"])
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
 def test_fuzz_can_logs(inputs, tmp_path, monkeypatch, suffix):
     data = inputs["logs"][suffix].read_bytes()
     for i, rng in _cases(202 + len(suffix)):
@@ -315,3 +363,51 @@ def test_fuzz_recordings_through_process_and_evaluate(inputs, tmp_path, monkeypa
             run_case(["process", str(bad), "-o", str(out)], [out], monkeypatch)
         else:
             run_case(["evaluate", str(inputs["model"]), str(bad)], [], monkeypatch)
+
+
+def test_fuzz_engine_descriptions(inputs, tmp_path, monkeypatch):
+    """Mutated engine descriptions through ``process`` (the short raw recording)."""
+    text = inputs["engine"].read_text()
+    statuses = []
+    for i, rng in _cases(707):
+        bad = tmp_path / f"engine{i}.toml"
+        bad.write_text(mutate_toml(text, rng), encoding="utf-8")
+        out = tmp_path / f"e{i}.mcap"
+        statuses.append(run_case(["process", str(inputs["short"]), "--encoder", str(inputs["enc"]), "--engine",
+                                  str(bad), "-o", str(out)], [out], monkeypatch)[0])
+    assert statuses.count(0) < len(statuses) or N_CASES < 5  # the mutations do reach the validation
+
+
+@pytest.mark.slow
+def test_fuzz_simulator_configs(inputs, tmp_path, monkeypatch):
+    """Mutated simulator configurations through ``record`` (0.3 s of recorded time at most)."""
+    text = inputs["sim"].read_text()
+    for i, rng in _cases(808):
+        bad = tmp_path / f"bed{i}.toml"
+        bad.write_text(mutate_toml(text, rng), encoding="utf-8")
+        out = tmp_path / f"s{i}.mcap"
+        run_case(["record", "--config", str(bad), "--cycles", "2", "--duration", "0.3", "-q", "-o", str(out)],
+                 [out], monkeypatch)
+
+
+@pytest.mark.slow
+def test_fuzz_text_exports(inputs, tmp_path, monkeypatch):
+    """Mutated CSV exports (the bench's sampled encoder and pressure) through ``import``."""
+    text = inputs["bench"].read_text()
+    mapping = tmp_path / "bench_map.toml"
+    mapping.write_text(inputs["bench_map"].read_text())
+    for i, rng in _cases(909):
+        bad = tmp_path / f"bench{i}.csv"
+        bad.write_text(mutate_csv(text, rng), encoding="utf-8")
+        out = tmp_path / f"b{i}.mcap"
+        run_case(["import", str(bad), "--map", str(mapping), "-o", str(out)], [out], monkeypatch)
+
+
+def test_fuzz_text_mappings(inputs, tmp_path, monkeypatch):
+    """Mutated mappings of a CSV export (sampled encoder tracks, the engine tables) through ``import``."""
+    text = inputs["bench_map"].read_text()
+    for i, rng in _cases(1010):
+        bad = tmp_path / f"bmap{i}.toml"
+        bad.write_text(mutate_toml(text, rng), encoding="utf-8")
+        out = tmp_path / f"bm{i}.mcap"
+        run_case(["import", str(inputs["bench"]), "--map", str(bad), "-o", str(out)], [out], monkeypatch)
