@@ -98,7 +98,8 @@ class CylinderCycle:
 
     ``theta_local_deg`` / ``p_bar``: fine grid, -360..+360 deg inclusive. ``grid_*``:
     the low-passed grid over the same window. ``offset_bar``: the pegging offset at the
-    intake BDCs -900, -180 and +540 deg.
+    intake BDCs -900, -180 and +540 deg. ``t_start_s``, ``t_end_s``: the times of the
+    window's first and last fine grid points (on the ADC's time axis; NaN: not known).
     """
 
     cycle: int
@@ -110,6 +111,8 @@ class CylinderCycle:
     grid_theta_local_deg: np.ndarray
     grid_p_bar: np.ndarray
     offset_bar: np.ndarray
+    t_start_s: float = float("nan")
+    t_end_s: float = float("nan")
 
 
 @dataclass(frozen=True)

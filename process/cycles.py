@@ -137,8 +137,10 @@ def _cylinder_cycles(state: CyclesState, knots: dict, c: int, ks: list) -> tuple
             if run0 is None:
                 run0 = w
             t_tdc = _time_at(fine.store_t, iaf[w] + i_tdc, frac_tdc)
+            i_start = iaf[w] - fine.store_first
             res.append(CylinderCycle(k, state.cylinders[c], al[w] + 360.0, t_tdc, th_f, pf[w], th_g, pg[w],
-                                     fp[w:w + 3].copy()))
+                                     fp[w:w + 3].copy(), float(fine.store_t[i_start]),
+                                     float(fine.store_t[i_start + nf - 1])))
             continue
         if run0 is not None:
             runs.append((run0, pf[run0:w]))

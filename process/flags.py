@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
     from .metrics import MetricsConfig
 
-__all__ = ["cycle_flags", "flag_counts", "cov_problem", "COV_ABSURD_PERCENT"]
+__all__ = ["cycle_flags", "flag_counts", "cov_problem", "saturation_warnings", "COV_ABSURD_PERCENT"]
 
 #: A coefficient of variation above this, %, is not a test point's spread but a mix of
 #: unlike cycles (or a mean near zero): printed as a warning, not as a result.
@@ -74,3 +74,24 @@ def cov_problem(values: Sequence[float]) -> str | None:
     if not (math.isfinite(cov) and cov <= COV_ABSURD_PERCENT):
         return f"COV {cov:.0f} % above {COV_ABSURD_PERCENT:g} %"
     return None
+
+
+def saturation_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, float, float]]) -> list[str]:
+    """One warning per cylinder with ``SATURATED`` cycles: how many, the pressure they were
+    clipped at (the median of their highest samples: the rail or the flat top, pegged) and
+    their mean share of clipped samples. ``clipped``: (cylinder, saturation fraction, highest
+    sample bar) of every cycle, in the order of ``flags``."""
+    per: dict[int, list[tuple[float, float]]] = {}
+    total: dict[int, int] = {}
+    for fl, (cyl, frac, top) in zip(flags, clipped):
+        total[cyl] = total.get(cyl, 0) + 1
+        if fl & CycleFlag.SATURATED:
+            per.setdefault(cyl, []).append((frac, top))
+    out = []
+    for cyl in sorted(per):
+        fr, top = np.array(per[cyl]).T
+        at = f"at {np.nanmedian(top):.1f} bar" if np.isfinite(top).any() else "at the ADC rail"
+        out.append(f"{len(fr)} of {total[cyl]} cycles of cylinder {cyl} clipped {at} (the ADC rail or a flat top; "
+                   f"{100 * fr.mean():.1f} % of their samples): excluded from the statistics; lower the amplifier's "
+                   "gain or widen the ADC range")
+    return out

@@ -64,6 +64,7 @@ class ProcessSummary:
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
     flags: list = field(default_factory=list)  # CycleFlag bits of every CycleMetrics
+    clipped: list = field(default_factory=list)  # (cylinder, saturation_fraction, pmax_sample_bar) of every CycleMetrics
     tdc_note: str = ""  # how the TDC offset was found, when it was estimated (crankpress process)
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
     engine: str = ""  # the engine used and its one source (describe_engine)
@@ -87,6 +88,29 @@ class ProcessSummary:
             self.pmax_bar.append(d.pmax_bar)
             self.imep_net_bar.append(d.imep_net_bar)
             self.flags.append(d.flags)
+            self.clipped.append((d.cylinder, d.saturation_fraction, d.pmax_sample_bar))
+
+
+def no_usable_result(s: ProcessSummary) -> str | None:
+    """Why a processing run gave nothing to use, or None: the one rule of ``process`` (and of
+    ``record --process``). With pressure processed, a usable result is at least one cylinder-cycle
+    without a :class:`~crankpress.recording.blocks.CycleFlag`; without pressure, derived
+    kinematics."""
+    derived = sum(n for name, n in s.counts.items() if name != "Marker")
+    why = ""
+    if s.excluded_revolutions:
+        why = f"; {len(s.excluded_revolutions)} revolutions excluded, e.g. {s.excluded_revolutions[0]}"
+    elif s.warnings:
+        why = f"; {s.warnings[0]}"
+    if not derived:
+        return "nothing derived" + why
+    if not s.pressure:
+        return None if s.counts.get("Kinematics") else "no kinematics derived" + why
+    if not s.flags:
+        return "no complete cycle" + why
+    if all(s.flags):
+        return f"every one of the {len(s.flags)} cylinder-cycles is flagged (see the warnings above)"
+    return None
 
 
 def exclusion_advice(info: RecordingInfo) -> str:
@@ -160,7 +184,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       overwrite: bool = False, progress: bool = True,
                       listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
                       engine: EngineDescription | None = None, engine_note: str | None = None,
-                      info: RecordingInfo | None = None, **pipeline_options: Any) -> ProcessSummary:
+                      info: RecordingInfo | None = None, check_tdc_offset: bool = False,
+                      **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -198,6 +223,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
         default: ``--engine NAME``, or the recording's note).
     info : RecordingInfo, optional
         ``src``'s, when the caller has read it already.
+    check_tdc_offset : bool
+        Compare the TDC offset processed with (a stated one) with the fired-cycle estimate of the
+        first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
+        the file): a warning in the summary when they disagree.
     """
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
@@ -220,12 +249,22 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     blocks = _with_progress(coalesce(read_blocks(rec, raw), COALESCE_S), bar)
+    from .tdc import PressureSample, stated_offset_warning
+
+    sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
+    check = check_tdc_offset and config.tdc_offset_deg is not None and config.with_pressure and config.kind != "angle"
     try:
-        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners)), config, source=src,
+        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
+                      config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite,
                       provenance={"engine": note})
     finally:
         bar.close()
+    if check and config.tdc_offset_deg is not None:
+        warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks,
+                                        config.cycles_config().indicated, f"crankpress tdc {src} --fired")
+        if warning is not None:
+            summary.warnings.append(warning)
     summary.wall_s = time.perf_counter() - start
     return summary
 
@@ -327,7 +366,7 @@ def format_summary(s: ProcessSummary) -> str:
     if s.tdc_note:
         lines.append("  " + s.tdc_note)
     if s.pmax_bar:
-        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags))
+        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags, s.clipped))
     if s.phase:
         lines.append("  " + s.phase)
     for w in s.warnings:
@@ -342,20 +381,28 @@ def format_summary(s: ProcessSummary) -> str:
     return "\n".join(lines)
 
 
-def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int]) -> list[str]:
+def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
+                   clipped: Sequence[tuple[int, float, float]] = ()) -> list[str]:
     """The summary lines of the per-cycle figures: means and COVs over the cycles without a
-    :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs, and
-    a warning instead of a figure whose COV cannot be a spread (:func:`~.flags.cov_problem`)."""
+    :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs (for
+    ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
+    every cycle's cylinder, saturation fraction and highest sample), and a warning instead of a
+    figure whose COV cannot be a spread (:func:`~.flags.cov_problem`)."""
     from ..recording.blocks import CycleFlag
-    from .flags import cov_problem, flag_counts
+    from .flags import cov_problem, flag_counts, saturation_warnings
 
     lines = []
     what = {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
             CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
             CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "
                                    "an arbitrary frame; state tdc_offset_deg in the engine description "
-                                   "(`crankpress tdc`)"}
+                                   "(`crankpress tdc`)",
+            CycleFlag.SATURATED: "raw samples at the ADC rail or on a flat top (clipped): excluded from the "
+                                 "statistics; lower the amplifier's gain or widen the ADC range"}
     for flag, n in flag_counts(flags).items():
+        if flag is CycleFlag.SATURATED and len(clipped) == len(flags):
+            lines.extend("  warning: " + w for w in saturation_warnings(flags, clipped))
+            continue
         lines.append(f"  warning: {n} of {len(flags)} cylinder-cycles flagged {flag.name}: {what[flag]}")
     good = np.array([f == 0 for f in flags], dtype=bool)
     if not good.any():

@@ -56,6 +56,7 @@ from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .flags import cycle_flags
+from .saturation import SaturationState, adc_rails, cycle_saturation, saturation_add
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
@@ -130,6 +131,9 @@ class PipelineConfig:
     angle_axis : AngleAxis or None
         The crank-angle axis of an angle-domain recording (``kind = "angle"``): where each
         sample lies, at which speed (:class:`~crankpress.recording.info.AngleAxis`).
+    adc_rails : (int, int) or None
+        The lowest and highest code of the recording's ADC (:func:`.saturation.adc_rails`);
+        integer codes at them flag their cycle ``SATURATED``. Default: the int16 limits.
 
     ``pressure`` and ``cycles``, when given, are used as they are; otherwise
     :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
@@ -155,6 +159,7 @@ class PipelineConfig:
     manifold: bool = True
     cam: CamConfig | None = None
     angle_axis: AngleAxis | None = None
+    adc_rails: tuple | None = (-(1 << 15), (1 << 15) - 1)
 
     @classmethod
     def for_recording(cls, info: RecordingInfo, *, engine: EngineDescription | None = None,
@@ -199,7 +204,7 @@ class PipelineConfig:
             "kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
             "tdc_offset_deg": desc.tdc_offset_deg,
             "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
-            "counters": counter_origin_from_metadata(info.metadata)}
+            "counters": counter_origin_from_metadata(info.metadata), "adc_rails": adc_rails(info.metadata)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap,
@@ -341,6 +346,7 @@ class PipelineState:
     cam: CamState | None = None  # tooth path with a cam: its edges until the phase is decided
     angle_blocks: tuple = ()  # angle path: the analogue blocks, processed at the end (pipeline_flush)
     last_tdc: tuple = ()  # (cylinder, firing TDC deg, time s) of each cylinder's latest cycle (the Pmax rule's speed)
+    saturation: SaturationState | None = None  # the raw blocks the cycles to come need (their saturation)
 
 
 def _pressure_stages(cfg: PipelineConfig, calibration: EncoderCalibration | None,
@@ -456,11 +462,19 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
     fs = state.pressure.sample_rate_hz if state.pressure is not None else 0.0
     sample_step, last_tdc = _sample_step_deg(ccs, state.last_tdc, fs)
     figures = cycle_metrics_array(ccs, cfg.geometry, cfg.metrics, cyc_out.fine_runs, sample_step).tolist()
+    sat, channel = state.saturation, dict(zip(cfg.cycles_config().indicated, cfg.pressure_config().cylinder_channels))
     for cc, m, fl in zip(ccs, figures, flags):
+        clipped = cycle_saturation(sat, channel[cc.cylinder], cc.t_start_s, cc.t_end_s, fs)
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
-                                  time_s=cc.t_firing_tdc_s, pmax_sample_bar=m[8], flags=fl))
+                                  time_s=cc.t_firing_tdc_s, pmax_sample_bar=m[8],
+                                  flags=int(fl | (B.CycleFlag.SATURATED if clipped > 0.0 else 0)),
+                                  saturation_fraction=clipped))
+    if sat is not None and ccs and fs > 0:  # a later window starts after the latest start of these
+        latest = max(cc.t_start_s for cc in ccs)
+        if latest == latest:
+            state = evolve(state, saturation=sat.prune(int(latest * fs) - 1))
     for sk in cyc_out.skipped:
         what = f"cycle {sk.cycle}" + (f" cylinder {sk.cylinder}" if sk.cylinder else "")
         out.append(B.Marker(0.0, "skipped_cycle", f"{what}: {sk.reason}", "/derived/cycles",
@@ -527,6 +541,8 @@ def _downstream(state: PipelineState, item: B.AnalogBlock | AnalogRun | Revoluti
     """Pressure and cycles of ``item``, then the kinematics ``grids`` released; ``changes``
     (the states of the stages before) are applied."""
     if state.pressure is not None:
+        if isinstance(item, (B.AnalogBlock, AnalogRun)):
+            state = evolve(state, saturation=saturation_add(state.saturation, item, state.config.adc_rails))
         p_state, p_out = pressure_step(state.pressure, item)
         changes["pressure"] = p_state
         if p_out.fine:
@@ -630,7 +646,8 @@ def _angle_flush(state: PipelineState) -> tuple[PipelineState, list]:
     pcfg = cfg.pressure_config()
     pressure = pressure_init(None, pcfg, timebase_hz)
     cycles = cycles_init(replace(cfg.cycles_config(), phase_deg=phase_deg), pcfg.fine_step_deg, pcfg.grid_step_deg)
-    state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=())
+    state = evolve(state, pressure=pressure, cycles=cycles, angle_blocks=(),
+                   saturation=saturation_add(None, block, cfg.adc_rails))
     out: list = []
     for item in (block, revs):
         assert state.pressure is not None  # set above

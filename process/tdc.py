@@ -803,3 +803,84 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     if skipped:
         res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
     return res
+
+
+# ---- a stated offset against the fired cycles (crankpress process) -------------------------------
+#: A stated TDC offset further than this from the fired-cycle estimate is warned about, deg. The
+#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.38 .. +0.19 deg on the
+#: simulator's fired recordings, plus up to -0.9 deg of bias from wall heat loss and blow-by on a real
+#: engine, so |error| <= 1.3 deg; the median of at least FIRED_MIN_CYCLES cylinder-cycles whose spread
+#: is at most FIRED_MAX_STD_DEG (2 deg) is off by at most 2 / sqrt(3) = 1.2 deg more at one standard
+#: error. 3 deg clears both (2.5 deg), and an offset wrong by 3 deg moves IMEP by several percent.
+TDC_DISAGREE_DEG = 3.0
+#: Cylinder-cycles the check fits (of the first engine cycles of the record): FIRED_MIN_CYCLES with
+#: room for rejected ones; each fit takes ~0.2 s, so the check stays a second or two.
+TDC_CHECK_CYLINDER_CYCLES = 8
+
+
+@dataclass
+class PressureSample:
+    """A listener of the chain keeping the first engine cycles of
+    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning`):
+    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and the
+    two at the ends of the record (a window there is incomplete)."""
+
+    n_cylinders: int = 1
+    blocks: list = field(default_factory=list)
+
+    def __call__(self, block: object) -> None:
+        from ..recording.blocks import CylinderPressure
+
+        limit = 2 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
+        if isinstance(block, CylinderPressure) and len(self.blocks) < limit:
+            self.blocks.append(block)
+
+
+def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
+              cylinders: Sequence[int] | None) -> np.ndarray:
+    """``p_bar`` with every cylinder-cycle pegged again in a frame of its own: its TDC guessed 10 deg
+    before its peak (within 90 deg of the nominal TDC), a polytropic compression ``C V^-1.32 + dp``
+    fitted from 100 to 30 deg before it and ``dp`` taken off. The pegging of the processing was done
+    in the frame of the stated offset, and if that is wrong, so is its pegging, which makes the
+    apparent heat release start far too early (:func:`_soc_deg`) and rejects every cycle."""
+    out = p_bar.copy()
+    n, n_col = p_bar.shape
+    theta = step_deg * (first_index + np.arange(n))
+    for col, cyl in enumerate(cylinders or range(1, n_col + 1)):
+        tdc0 = geom.firing_tdc_deg[cyl - 1]
+        for k in range(math.floor((theta[0] - tdc0) / CYCLE_DEG), math.ceil((theta[-1] - tdc0) / CYCLE_DEG) + 1):
+            c = tdc0 + CYCLE_DEG * k
+            near = np.flatnonzero(np.abs(theta - c) <= 90.0)
+            if near.size < 2 or not np.all(np.isfinite(p_bar[near, col])):
+                continue
+            g = theta[near[int(np.argmax(p_bar[near, col]))]] - 10.0
+            fit = np.flatnonzero((theta >= g - 100.0) & (theta <= g - 30.0))
+            if fit.size < 10 or not np.all(np.isfinite(p_bar[fit, col])):
+                continue
+            a = np.stack([geom.cylinder_volume_m3(theta[fit] - g) ** -1.32, np.ones(fit.size)], axis=1)
+            dp = float(np.linalg.lstsq(a, p_bar[fit, col], rcond=None)[0][1])
+            span = (theta >= c - 360.0) & (theta < c + 360.0)
+            out[span, col] -= dp
+    return out
+
+
+def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Sequence[CylinderPressure],
+                          cylinders: Sequence[int] | None, fix: str) -> str | None:
+    """A warning when the fired cycles of ``blocks`` (processed with the stated offset) put the TDC
+    more than :data:`TDC_DISAGREE_DEG` from where ``stated_deg`` puts it, else None (also for motored
+    cycles, and when no fired estimate is usable: too few or too scattered cycles).
+
+    The blocks are in the frame of the stated offset, so :func:`fired_tdc_from_pressure` measures the
+    residual: the estimate is ``stated + residual``. ``fix``: the command that makes it right.
+    """
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    first, step, p = cont
+    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders)
+    if res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
+        return None
+    estimate = _wrap_180(stated_deg + res.offset_deg)
+    return (f"the stated tdc_offset_deg = {stated_deg:+.2f} deg disagrees with the fired-cycle estimate "
+            f"{estimate:+.2f} deg ({res.n} cylinder-cycles, spread {res.std_deg:.2f} deg; more than "
+            f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")

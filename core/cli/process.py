@@ -174,13 +174,33 @@ def run_process(args: argparse.Namespace) -> int:
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
                                 progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True),
-                                **tdc_options)
+                                check_tdc_offset=not tdc_options and info.chain != "angle", **tdc_options)
     if viewer is not None:
         viewer.close()
     summary.tdc_note = tdc_note
     print(format_summary(summary))
-    derived = sum(n for name, n in summary.counts.items() if name != "Marker")
-    return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
+    return _refuse_unusable(summary, args.file)
+
+
+def _refuse_unusable(summary, source) -> int:
+    """0, or 1 with the reason on stderr when the run gave no usable result
+    (:func:`~crankpress.process.offline.no_usable_result`). A file without a single cycle is removed;
+    one whose cycles are all flagged is kept: its flags say, cycle by cycle, why no figure can be
+    used (``crankpress info``, ``view``)."""
+    import sys
+
+    from ..process.offline import no_usable_result
+
+    why = no_usable_result(summary)
+    if why is None:
+        return 0
+    if summary.flags:
+        kept = f"{summary.path} kept for its flags (crankpress info)"
+    else:
+        summary.path.unlink(missing_ok=True)
+        kept = "no file kept"
+    print(f"error: {source}: no usable cycle ({why}): {kept}", file=sys.stderr)
+    return 1
 
 
 def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,

@@ -174,7 +174,8 @@ def _cycle_figure_lines(rec: Recording) -> list[str]:
     if not cycles:
         return ["  (no cycle figures)"]
     lines = [f"  {len(cycles)} cylinder-cycles"]
-    lines += format_figures([c.pmax_bar for c in cycles], [c.imep_net_bar for c in cycles], [c.flags for c in cycles])
+    lines += format_figures([c.pmax_bar for c in cycles], [c.imep_net_bar for c in cycles], [c.flags for c in cycles],
+                            [(c.cylinder, c.saturation_fraction, c.pmax_sample_bar) for c in cycles])
     return lines
 
 

@@ -275,11 +275,15 @@ class CycleFlag(enum.IntFlag):
     at an end of its search window (the peak lies outside it). ``TDC_UNKNOWN``: the TDC
     offset was neither stated nor estimated, so every figure (each depends on the crank
     angle: the windows, the volumes and the pegging follow from it) is in an arbitrary frame.
+    ``SATURATED``: raw samples of the cycle's window at the ADC rail or on a flat top (a
+    clipped column): the pressure went beyond the measuring range
+    (:mod:`crankpress.process.saturation`; the share is ``CycleMetrics.saturation_fraction``).
     """
 
     PMAX_AT_PEGGING = 1
     PMAX_AT_EDGE = 2
     TDC_UNKNOWN = 4
+    SATURATED = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,6 +297,7 @@ class CycleMetrics(_CombustionFigures):
     source: str = "measured"  # "measured" or a model name
     pmax_sample_bar: float = float("nan")  # the highest sample pmax_bar was refined from (NaN: not recorded)
     flags: int = 0  # CycleFlag: why its figures cannot be right (0 = none known)
+    saturation_fraction: float = 0.0  # share of the window's raw samples at the ADC rail or on a flat top
 
 
 #: All block types, for registries and round-trip tests.

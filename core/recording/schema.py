@@ -146,6 +146,7 @@ MESSAGES = {
         (13, "source", "string"),
         (14, "pmax_sample_bar", "double"),
         (15, "flags", "uint32"),  # CycleFlag
+        (16, "saturation_fraction", "double"),  # share of raw samples at the ADC rail / on a flat top
     ],
     # -- appended with the acquisition adapters (CAN, TDMS, sampled signals) --
     "ToothBlock": [

@@ -159,11 +159,14 @@ def test_tdc_on_motored_cycles(motored, capsys):
 @pytest.mark.slow
 def test_no_estimate_no_plain_figure(tmp_path, capsys):
     """Too few cycles to estimate (one cylinder, three cycles) and no stated offset: every figure is flagged,
-    no Pmax or IMEP is printed as a result, by `process` or by `info` of the processed file."""
+    no Pmax or IMEP is printed as a result, by `process` or by `info` of the processed file; `process`
+    exits 1 (no usable cycle) and keeps the file for its flags."""
     one = {"engine": {"n_cylinders": 1, "firing_tdc_deg": (0.0,)}, "adc": {"channels": ("p_cyl1", "p_man")}}
     _record(tmp_path / "m.mcap", 5.0, 1500.0, 0.0, one, motored=True, cycles=3)
-    assert main(["process", str(tmp_path / "m.mcap"), "-o", str(tmp_path / "m_p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
+    assert main(["process", str(tmp_path / "m.mcap"), "-o", str(tmp_path / "m_p.mcap"), "-q"]) == 1
+    shown = capsys.readouterr()
+    out = shown.out
+    assert "no usable cycle (every one of the" in shown.err and "kept for its flags" in shown.err
     assert "none could be estimated" in out and "TDC_UNKNOWN" in out
     assert "no unflagged cylinder-cycle: no Pmax or IMEP printed" in out
     assert not re.search(r"Pmax [-0-9.]+ bar", out) and not re.search(r"IMEP [-0-9.]+ bar", out)

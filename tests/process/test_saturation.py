@@ -1,0 +1,93 @@
+"""ADC saturation and clipped columns: the per-cycle rule, on quantised and clipped traces and
+through the chain on simulated engines whose sensor range is too small."""
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.process.pipeline import PipelineConfig, run
+from crankpress.process.saturation import adc_rails, saturated_fraction
+from crankpress.recording import blocks as B
+
+
+def _peak(n_per_deg: float, width_deg: float = 30.0, peak_bar: float = 50.0) -> np.ndarray:
+    """A smooth pressure-like peak over -180..180 deg, ``n_per_deg`` samples a degree."""
+    th = np.arange(-180.0, 180.0, 1.0 / n_per_deg)
+    return 1.0 + (peak_bar - 1.0) * np.exp(-0.5 * (th / width_deg) ** 2)
+
+
+@pytest.mark.parametrize("bits", [10, 12, 14, 16])
+@pytest.mark.parametrize("n_per_deg", [0.5, 4.0, 30.0])
+@pytest.mark.parametrize("width_deg", [8.0, 30.0, 60.0])
+def test_quantised_peaks_are_not_clipped(bits, n_per_deg, width_deg):
+    """A smooth peak quantised by a 10..16-bit ADC of +-150 bar (as coarse as 0.3 bar a code), from
+    0.5 to 30 samples a degree (runs of up to ~60 equal codes at the top): never a flat top."""
+    q = 300.0 / (1 << bits)
+    for shift in np.linspace(0.0, 1.0, 7, endpoint=False):  # where the peak falls between two codes
+        codes = np.rint(_peak(n_per_deg, width_deg) / q + shift).astype(np.int16)
+        assert saturated_fraction(codes, (-(1 << (bits - 1)), (1 << (bits - 1)) - 1)) == 0.0
+        # the same as a float column printed to the quantum
+        assert saturated_fraction(codes * q, None) == 0.0
+
+
+@pytest.mark.parametrize("clip", [0.64, 0.9, 0.99])
+def test_clipped_float_column_is_found(clip):
+    """A float column cut at 64..99 % of its peak: the samples of the flat top are counted."""
+    p = _peak(10.0)
+    top = clip * p.max()
+    clipped = np.minimum(p, top)
+    frac = saturated_fraction(clipped, None)
+    assert frac == pytest.approx(np.mean(clipped == top))
+    assert frac > 0.0
+    # printed to 4 decimals (a text export): still found
+    assert saturated_fraction(np.round(clipped, 4), None) > 0.0
+
+
+def test_codes_at_the_rail():
+    """Integer codes at either end of the converter's range are saturated, even one sample; a float
+    column has no known rail, and a dead (constant) channel is not a flat top."""
+    codes = np.rint(_peak(4.0) * 100.0).astype(np.int16)
+    rails = (-2048, 2047)
+    assert saturated_fraction(codes, rails) == 0.0 or codes.max() >= 2047
+    low = codes.copy()
+    low[:5] = -2048
+    assert saturated_fraction(low, rails) == pytest.approx(5 / codes.size)
+    assert saturated_fraction(np.full(100, 7, dtype=np.int16), None) == 0.0
+    assert adc_rails({"sensors": {"adc": {"bits": 14}}}) == (-8192, 8191)
+    assert adc_rails({}) == (-32768, 32767)
+    assert adc_rails({}, np.dtype(np.float32)) is None
+
+
+def _cycles(cfg: SimConfig, **kw):
+    tb = SimTestBed(cfg, cycles=8, **kw)
+    blocks = list(tb.blocks())
+    truth = {(b.cycle, b.cylinder): b for b in blocks if isinstance(b, B.TruthCycle)}
+    pc = PipelineConfig(tdc_offset_deg=0.0, adc_rails=adc_rails(tb.metadata()))
+    out = [b for b in run(iter(blocks), pc) if isinstance(b, B.CycleMetrics)]
+    return out, truth
+
+
+def test_sensor_range_too_small_flags_every_clipped_cycle():
+    """A 2 bar/V sensor on the +-10 V ADC (rail at 20 bar relative) at 40 N m: every cycle reads the
+    rail (Pmax some 30 % low) and is flagged SATURATED with its share; with 15 bar/V none is."""
+    out, truth = _cycles(SimConfig().replace(pressure_sensor={"bar_per_volt": 2.0}), speed_rpm=1500, load_nm=40)
+    assert out and all(b.flags & B.CycleFlag.SATURATED for b in out)
+    assert all(0.01 < b.saturation_fraction < 0.2 for b in out)
+    err = [b.pmax_bar / truth[(b.cycle, b.cylinder)].pmax_bar - 1 for b in out if (b.cycle, b.cylinder) in truth]
+    assert np.median(err) < -0.2  # what the flag protects against
+    good, _ = _cycles(SimConfig(), speed_rpm=1500, load_nm=40)
+    assert good and not any(b.flags & B.CycleFlag.SATURATED for b in good)
+    assert all(b.saturation_fraction == 0.0 for b in good)
+
+
+def test_clipping_amplifier_below_the_rail_is_a_flat_top():
+    """The charge amplifier clipping at 1.5 V (22 bar), well inside the 14-bit ADC's range: no code at
+    the rail, the flat top is found. A 12-bit and a 16-bit noiseless ADC at 600 rpm (long runs of one
+    code at the peak) flag nothing."""
+    out, _ = _cycles(SimConfig().replace(pressure_sensor={"clip_v": 1.5}), speed_rpm=1500, load_nm=40)
+    assert out and all(b.flags & B.CycleFlag.SATURATED for b in out)
+    for bits in (12, 16):
+        cfg = SimConfig().replace(adc={"bits": bits}, pressure_sensor={"noise_bar": 0.0})
+        ok, _ = _cycles(cfg, speed_rpm=600, load_nm=10)
+        assert ok and not any(b.flags & B.CycleFlag.SATURATED for b in ok)
