@@ -48,11 +48,14 @@ def test_codes_at_the_rail():
     """Integer codes at either end of the converter's range are saturated, even one sample; a float
     column has no known rail, and a dead (constant) channel is not a flat top."""
     codes = np.rint(_peak(4.0) * 100.0).astype(np.int16)
-    rails = (-2048, 2047)
-    assert saturated_fraction(codes, rails) == 0.0 or codes.max() >= 2047
+    rails = (-8192, 8191)
+    assert saturated_fraction(codes, rails) == 0.0
     low = codes.copy()
-    low[:5] = -2048
+    low[:5] = -8192
     assert saturated_fraction(low, rails) == pytest.approx(5 / codes.size)
+    high = codes.copy()
+    high[int(np.argmax(codes))] = 8191  # one sample at the top code
+    assert saturated_fraction(high, rails) == pytest.approx(1 / codes.size)
     assert saturated_fraction(np.full(100, 7, dtype=np.int16), None) == 0.0
     assert adc_rails({"sensors": {"adc": {"bits": 14}}}) == (-8192, 8191)
     assert adc_rails({}) == (-32768, 32767)
