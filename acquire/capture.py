@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from ..recording.blocks import Block, CounterBlock, Marker
 from ..recording.recorder import Recorder
-from .sources import Source
+from .sources import Source, SourceError
 
 
 class StopRecording(KeyboardInterrupt):
@@ -22,8 +22,15 @@ class StopRecording(KeyboardInterrupt):
         self.signal_name = signal_name
 
 
+class NothingReceived(SourceError):
+    """A live recording ended (its source idle, a signal, a time-out) without a single block: its
+    file is removed, and the message names the source and how long it waited."""
+
+
 #: Signals asking the running :func:`record` to stop (set by :func:`request_stop`).
 _stop_requested: list[str] = []
+#: The source the running :func:`record` reads: a live source's ``stop()`` ends its wait for data.
+_recording: list[Source] = []
 
 
 def request_stop(signal_name: str) -> None:
@@ -35,6 +42,10 @@ def request_stop(signal_name: str) -> None:
     """
     if not _stop_requested:
         _stop_requested.append(signal_name)
+    for source in _recording:  # a live source waiting for data (no block to check between) ends its wait
+        stop = getattr(source, "stop", None)
+        if callable(stop):
+            stop()
 
 
 def clear_stop_request() -> None:
@@ -86,6 +97,10 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
     ``interrupted`` (``{"interrupted": true, "signal", "duration_s", "cycles",
     "requested_cycles"}``); then the KeyboardInterrupt is raised again, carrying the
     summary as its ``summary`` attribute.
+
+    A live source (one without file ``suffixes``) that delivered no block at all, whatever ended
+    it (idle, a signal, a time-out), leaves no file: it is removed and :class:`NothingReceived`
+    is raised instead.
     """
     metadata = source.recording_metadata()
     metadata.update(extra_metadata or {})
@@ -101,6 +116,8 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
     )
     shown = 0.0
     stop = None
+    rec: Recorder | None = None
+    _recording.append(source)
     try:
         with Recorder(path, metadata, source.attachments(), overwrite=overwrite, inputs=inputs,
                       keep_partial_as=keep_partial_as) as rec:
@@ -117,11 +134,36 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
                 summary.wall_s = time.perf_counter() - t_start
                 stop.summary = summary  # type: ignore[attr-defined]  # read by the command's handler
                 raise stop
+    except KeyboardInterrupt:
+        if rec is not None and rec.kept_path is not None:
+            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start)
+        raise
+    except Exception as exc:  # the source failed (e.g. a live source's start time-out)
+        if rec is not None and rec.kept_path is not None:
+            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start, f" ({exc})")
+        raise
     finally:
+        _recording.remove(source)
         bar.close()
     summary.duration_s = max(summary.duration_s, source.duration_s or 0.0)
     summary.wall_s = time.perf_counter() - t_start
+    _refuse_empty(source, summary, Path(path), metadata, t_start)
     return summary
+
+
+def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: dict, t_start: float,
+                  why: str = "") -> None:
+    """Remove ``kept`` and raise :class:`NothingReceived` when the live ``source`` delivered no block
+    (only the recorder's own markers); nothing for a file source or a recording with data."""
+    if source.suffixes or any(n for name, n in summary.counts.items() if name != "Marker"):
+        return
+    kept.unlink(missing_ok=True)
+    where = source.name
+    can = metadata.get("can")
+    if isinstance(can, dict) and can.get("interface") is not None:
+        where += f" {can['interface']}:{can.get('channel')}"
+    raise NothingReceived(f"received nothing in {time.perf_counter() - t_start:.1f} s from {where}: no file kept"
+                          f"{why}") from None
 
 
 def _cycles(summary: RecordSummary) -> int:
@@ -164,5 +206,7 @@ def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list
             shown = target
         if _stop_requested:
             raise StopRecording(_stop_requested[0])
+    if _stop_requested:  # a live source ended its wait for data on the request (request_stop)
+        raise StopRecording(_stop_requested[0])
     if bar.total:
         bar.update(bar.total - shown)

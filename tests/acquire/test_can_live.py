@@ -173,3 +173,43 @@ def test_live_wheel_unchecked_on_a_short_stream(tmp_path):
 def test_live_bad_wheel_pattern_is_one_clear_error():
     with pytest.raises(SourceError, match="--crank-wheel: .*symmetric"):
         CanToothSource("virtual", "badwheel", crank_wheel="36-2-2")
+
+
+def test_live_recording_that_received_nothing_keeps_no_file(tmp_path):
+    """A live CAN recording on a bus with no traffic, ended by its idle time-out: no file (not even an
+    empty one that `info` would accept), and the error names the source and how long it waited."""
+    from crankpress.acquire.capture import NothingReceived
+
+    src = CanToothSource("virtual", "silent", idle_timeout_s=0.3, start_timeout_s=1.0)
+    out = tmp_path / "x.mcap"
+    with src, pytest.raises(NothingReceived, match=r"received nothing in [0-9.]+ s from can virtual:silent: "
+                                                   r"no file kept"):
+        record(src, out, progress=False, keep_partial_as=tmp_path / "x.incomplete.mcap")
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_live_cli_recording_stopped_by_sigint_with_nothing_received(tmp_path):
+    """`record --source can` on a silent virtual bus, stopped by SIGINT: exit non-zero with the one-line
+    message, no `.incomplete.mcap` left."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "x.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "crankpress", "record", "--source", "can", "--interface", "virtual",
+                             "--channel", "silent_cli", "--idle-timeout", "60", "-o", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("x.mcap.*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # the recorder has opened its file: the source is listening
+    time.sleep(0.5)
+    assert proc.poll() is None, proc.communicate()
+    os.kill(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode not in (0, 130), stderr
+    assert "Traceback" not in stderr
+    assert "received nothing in" in stderr and "from can virtual:silent_cli: no file kept" in stderr
+    assert not list(tmp_path.iterdir())
