@@ -175,6 +175,7 @@ def test_live_bad_wheel_pattern_is_one_clear_error():
         CanToothSource("virtual", "badwheel", crank_wheel="36-2-2")
 
 
+@pytest.mark.slow
 def test_live_recording_that_received_nothing_keeps_no_file(tmp_path):
     """A live CAN recording on a bus with no traffic, ended by its idle time-out: no file (not even an
     empty one that `info` would accept), and the error names the source and how long it waited."""

@@ -18,6 +18,7 @@ from crankpress.recording import blocks as B
 from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
 
+pytestmark = pytest.mark.slow  # end-to-end commands
 BENCH_MAP = doc_files()["bench.toml"]
 
 

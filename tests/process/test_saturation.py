@@ -71,6 +71,7 @@ def _cycles(cfg: SimConfig, **kw):
     return out, truth
 
 
+@pytest.mark.slow
 def test_sensor_range_too_small_flags_every_clipped_cycle():
     """A 2 bar/V sensor on the +-10 V ADC (rail at 20 bar relative) at 40 N m: every cycle reads the
     rail (Pmax some 30 % low) and is flagged SATURATED with its share; with 15 bar/V none is."""
@@ -84,6 +85,7 @@ def test_sensor_range_too_small_flags_every_clipped_cycle():
     assert all(b.saturation_fraction == 0.0 for b in good)
 
 
+@pytest.mark.slow
 def test_clipping_amplifier_below_the_rail_is_a_flat_top():
     """The charge amplifier clipping at 1.5 V (22 bar), well inside the 14-bit ADC's range: no code at
     the rail, the flat top is found. A 12-bit and a 16-bit noiseless ADC at 600 rpm (long runs of one
