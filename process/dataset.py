@@ -197,6 +197,10 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         if k not in pressure:
             dropped.append((k, "no cylinder pressures"))
             continue
+        clipped = sorted(c for c, mb in metric_rows.get(k, {}).items() if mb.flags & B.CycleFlag.SATURATED)
+        if clipped:  # a clipped trace is not the pressure: neither a target to train on nor a truth to score
+            dropped.append((k, f"cylinder {clipped[0]} clipped at the ADC rail or a flat top (SATURATED)"))
+            continue
         rows.append((k, m.theta0_deg + step * np.arange(n), wk, ak, m.pressure_bar, pressure[k].pressure_bar,
                      m.time_s))
     metrics = {f: np.full((len(rows), n_cyl), np.nan) for f in METRIC_FIELDS}

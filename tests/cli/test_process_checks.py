@@ -88,6 +88,11 @@ def test_adc_at_the_rail_every_cycle_exits_non_zero(tmp_path, capsys):
     assert ms and all(m.flags & B.CycleFlag.SATURATED and m.saturation_fraction > 0.01 for m in ms)
     assert main(["info", str(tmp_path / "p.mcap")]) == 0
     assert re.search(r"cycles of cylinder 2 clipped at", capsys.readouterr().out)
+    # nor are they cycles to train a model on or to score one against
+    from crankpress.process.dataset import load_cycles
+
+    with pytest.raises(ValueError, match=r"no complete cycles: .*clipped at the ADC rail or a flat top \(SATURATED\)"):
+        load_cycles(tmp_path / "p.mcap")
 
 
 def test_no_complete_cycle_exits_non_zero_and_keeps_no_file(tmp_path, capsys):
