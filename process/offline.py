@@ -64,7 +64,7 @@ class ProcessSummary:
     pmax_bar: list = field(default_factory=list)
     imep_net_bar: list = field(default_factory=list)
     flags: list = field(default_factory=list)  # CycleFlag bits of every CycleMetrics
-    clipped: list = field(default_factory=list)  # (cylinder, saturation_fraction, pmax_sample_bar) of every CycleMetrics
+    clipped: list = field(default_factory=list)  # (cylinder, saturation_fraction, pmax_sample_bar) per CycleMetrics
     tdc_note: str = ""  # how the TDC offset was found, when it was estimated (crankpress process)
     pressure: dict = field(default_factory=dict)  # indicated cylinders and pegging (the provenance's)
     engine: str = ""  # the engine used and its one source (describe_engine)
@@ -355,7 +355,7 @@ def mean_omega_over_angle_rpm(rec: Recording) -> float | None:
 
 def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
-    lines = [f"wrote {s.path}",
+    lines = [f"wrote {s.path}" if s.path.exists() else f"processed into nothing ({s.path} not kept)",
              f"  {s.data_s:.1f} s of data in {s.wall_s:.1f} s ({s.data_s / max(s.wall_s, 1e-9):.0f}x real time)"]
     if s.engine:
         lines.append("  " + s.engine)

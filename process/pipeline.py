@@ -56,11 +56,11 @@ from .cycle_store import CyclesOut, CyclesState
 from .cycles import CyclesConfig, cycles_flush, cycles_init, cycles_step
 from .edges import CounterOrigin, EdgeState, counter_origin_from_metadata, edges_init, edges_step
 from .flags import cycle_flags
-from .saturation import SaturationState, adc_rails, cycle_saturation, saturation_add
 from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics_init, kinematics_step
 from .metrics import MetricsConfig, cycle_metrics_array
 from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
 from .revolutions import Revolutions, RevolutionState, revolutions_flush, revolutions_step
+from .saturation import SaturationState, adc_rails, cycle_saturation, saturation_add
 from .state import evolve
 from .teeth import TeethState, teeth_init, teeth_step
 from .tooth_calibration import ToothCalibration

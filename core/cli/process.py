@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .options import add_command, add_input, add_output, add_write_options
@@ -11,6 +13,7 @@ from .options import add_command, add_input, add_output, add_write_options
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
     from ..process.calibration import EncoderCalibration
+    from ..process.offline import ProcessSummary
     from ..process.tooth_calibration import ToothCalibration
     from ..recording.info import RecordingInfo
 
@@ -178,29 +181,31 @@ def run_process(args: argparse.Namespace) -> int:
     if viewer is not None:
         viewer.close()
     summary.tdc_note = tdc_note
+    refusal = _refuse_unusable(summary, args.file)
     print(format_summary(summary))
-    return _refuse_unusable(summary, args.file)
+    if refusal is None:
+        return 0
+    print(refusal, file=sys.stderr)
+    return 1
 
 
-def _refuse_unusable(summary, source) -> int:
-    """0, or 1 with the reason on stderr when the run gave no usable result
-    (:func:`~crankpress.process.offline.no_usable_result`). A file without a single cycle is removed;
-    one whose cycles are all flagged is kept: its flags say, cycle by cycle, why no figure can be
-    used (``crankpress info``, ``view``)."""
-    import sys
-
+def _refuse_unusable(summary: ProcessSummary, source: Path) -> str | None:
+    """None, or the error line when the run gave no usable result
+    (:func:`~crankpress.process.offline.no_usable_result`; ``process`` then exits 1). A file without
+    a single cycle is removed (before the summary is printed, which then says so); one whose cycles
+    are all flagged is kept: its flags say, cycle by cycle, why no figure can be used
+    (``crankpress info``, ``view``)."""
     from ..process.offline import no_usable_result
 
     why = no_usable_result(summary)
     if why is None:
-        return 0
+        return None
     if summary.flags:
         kept = f"{summary.path} kept for its flags (crankpress info)"
     else:
         summary.path.unlink(missing_ok=True)
         kept = "no file kept"
-    print(f"error: {source}: no usable cycle ({why}): {kept}", file=sys.stderr)
-    return 1
+    return f"error: {source}: no usable cycle ({why}): {kept}"
 
 
 def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
