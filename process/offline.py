@@ -391,7 +391,7 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     from ..recording.blocks import CycleFlag
     from .flags import cov_problem, flag_counts, saturation_warnings
 
-    lines = []
+    lines: list[str] = []
     what = {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
             CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
             CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "

@@ -541,9 +541,10 @@ def _downstream(state: PipelineState, item: B.AnalogBlock | AnalogRun | Revoluti
     """Pressure and cycles of ``item``, then the kinematics ``grids`` released; ``changes``
     (the states of the stages before) are applied."""
     if state.pressure is not None:
+        pressure = state.pressure
         if isinstance(item, (B.AnalogBlock, AnalogRun)):
             state = evolve(state, saturation=saturation_add(state.saturation, item, state.config.adc_rails))
-        p_state, p_out = pressure_step(state.pressure, item)
+        p_state, p_out = pressure_step(pressure, item)
         changes["pressure"] = p_state
         if p_out.fine:
             assert state.cycles is not None  # started with the pressure stage

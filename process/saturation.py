@@ -39,6 +39,9 @@ __all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "SaturationState", "adc_rails", "
 
 #: Fewest consecutive equal samples at the cycle's highest sample that can be a flat top.
 FLAT_MIN_RUN = 3
+#: Raw samples are held at most this long behind the newest, s: a cycle comes out of the chain a
+#: coalesced run (4 s offline) and its own window (1.2 s at 100 rpm) after its first sample.
+HOLD_S = 10.0
 #: A flat top falls by more than this many quanta one run length beyond each of its ends;
 #: a quantised smooth peak by at most 10 (module docstring).
 FLAT_DROP_QUANTA = 12.0
@@ -95,9 +98,11 @@ class SaturationState:
     blocks: tuple = ()  # AnalogBlock, oldest first
 
     def add(self, block: AnalogBlock | AnalogRun) -> SaturationState:
-        """With ``block`` (an :class:`~.coalesce.AnalogRun` adds its blocks)."""
+        """With ``block`` (an :class:`~.coalesce.AnalogRun` adds its blocks), without those more than
+        :data:`HOLD_S` older than its end (when no cycle comes out to prune them: memory stays bounded)."""
         new = tuple(block.blocks) if isinstance(block, AnalogRun) else (block,)
-        return SaturationState(self.rails, self.blocks + new)
+        end = new[-1].first_sample + len(new[-1])
+        return SaturationState(self.rails, self.blocks + new).prune(end - int(HOLD_S * block.sample_rate_hz))
 
     def prune(self, first_sample: int) -> SaturationState:
         """Without the blocks that end before ``first_sample``."""
@@ -114,12 +119,13 @@ class SaturationState:
         return np.concatenate(parts) if parts else np.empty(0)
 
 
-def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun, metadata_rails=None):
-    """``state`` with ``block`` (a fresh state with ``metadata_rails`` when None)."""
+def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun,
+                   rails: tuple[int, int] | None = None) -> SaturationState:
+    """``state`` with ``block`` (a fresh state with the ADC's ``rails`` when None; no rails for float
+    samples)."""
     if state is None:
         dtype = (block.codes if isinstance(block, AnalogBlock) else block.blocks[0].codes).dtype
-        rails = metadata_rails if np.issubdtype(dtype, np.integer) else None
-        state = SaturationState(rails)
+        state = SaturationState(rails if np.issubdtype(dtype, np.integer) else None)
     return state.add(block)
 
 
