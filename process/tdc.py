@@ -345,12 +345,13 @@ def _polytropic_fit(v_m3: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
     """(residual sum of squares, n) of ``p = C V^-n + dp`` by least squares, ``C``, ``dp``
     linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset)."""
     lv = np.log(v_m3 / v_m3.max())
-    ones = np.ones_like(lv)
+    pc = p_bar - p_bar.mean()
 
-    def rss(n: float) -> float:
-        a = np.stack([np.exp(-n * lv), ones], axis=1)
-        coef, res, *_ = np.linalg.lstsq(a, p_bar, rcond=None)
-        r = p_bar - a @ coef
+    def rss(n: float) -> float:  # the two-parameter least squares in closed form (centred)
+        x = np.exp(-n * lv)
+        xc = x - x.mean()
+        sxx = float(xc @ xc)
+        r = pc - (float(xc @ pc) / sxx) * xc if sxx > 0 else pc
         return float(r @ r)
 
     opt = minimize_scalar(rss, bounds=POLYTROPIC_N_BOUNDS, method="bounded", options={"xatol": 1e-4})
@@ -378,7 +379,8 @@ def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: 
 
 
 def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray,
-                        guess_deg: float, search_deg: tuple = (-25.0, 15.0)) -> dict[str, float] | str:
+                        guess_deg: float, search_deg: tuple = (-25.0, 15.0),
+                        steps_deg: tuple = (0.5, 0.1, 0.02)) -> dict[str, float] | str:
     """TDC position of one fired trace from its compression before combustion, or why not.
 
     The trace is fitted with ``p = C V(x - d)^-n + dp`` over a window fixed in the data,
@@ -394,6 +396,9 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         Pressure at ``x_deg`` (pegged or not: ``dp`` absorbs a constant), bar.
     guess_deg : float
         Rough TDC position, e.g. the angle of peak pressure minus 10 deg.
+    steps_deg : tuple of float
+        The grids ``d`` is searched on, coarse to fine (each but the first over +-10 steps around
+        the best of the one before).
 
     Returns
     -------
@@ -405,7 +410,7 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         return "incomplete trace (an excluded revolution or the end of the record)"
     d = guess_deg
     lo, hi = search_deg
-    for step in (0.5, 0.1, 0.02):
+    for step in steps_deg:
         soc = _soc_deg(geom, x_deg, p_bar, d, 1.32)
         if not math.isfinite(soc):
             return "no combustion (no heat release: a motored cycle)"
@@ -419,7 +424,7 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         rss = [_polytropic_fit(geom.cylinder_volume_m3(x - g), p)[0] for g in grid]
         j = int(np.argmin(rss))
         if j in (0, grid.size - 1):
-            if step == 0.5:
+            if step == steps_deg[0]:
                 return f"compression fit failed (no minimum within {lo:+g}..{hi:+g} deg of {d:+.1f} deg)"
             j = min(max(j, 1), grid.size - 2)
         r0, r1, r2 = rss[j - 1], rss[j], rss[j + 1]  # vertex of the parabola through the best three
@@ -675,7 +680,8 @@ def _drop_outliers(per: dict[int, list[float]], cycle_of: dict[int, list[int]],
 
 
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
-                            cylinders: Sequence[int] | None = None) -> FiredTdcResult:
+                            cylinders: Sequence[int] | None = None,
+                            steps_deg: tuple = (0.5, 0.1, 0.02)) -> FiredTdcResult:
     """Offset of every usable fired cylinder-cycle of a continuous record in the index frame.
 
     Each cylinder's TDC is first placed roughly, 10 deg before the angle of the peak of its
@@ -687,6 +693,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     geom : EngineGeometry
     first_index, step_deg, p_bar, cylinders
         As :func:`tdc_from_pressure` (processed with offset 0).
+    steps_deg : tuple of float
+        The search grids of :func:`analyse_fired_cycle`.
     """
     n, n_col = p_bar.shape
     cyls = list(cylinders or range(1, n_col + 1))
@@ -735,7 +743,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
                                                   f"its mirror image about {axis:+.1f} deg; fired: more than "
                                                   f"{100 * MOTORED_MAX_ASYMMETRY:g} %)"))
                         continue
-            res = analyse_fired_cycle(geom, x_local, trace, 0.0)
+            res = analyse_fired_cycle(geom, x_local, trace, 0.0, steps_deg=steps_deg)
             if isinstance(res, str):
                 rejected.append((kc, cyl, res))
                 continue
@@ -814,16 +822,19 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
 #: error. 3 deg clears both (2.5 deg), and an offset wrong by 3 deg moves IMEP by several percent.
 TDC_DISAGREE_DEG = 3.0
 #: Cylinder-cycles the check fits (of the first engine cycles of the record): FIRED_MIN_CYCLES with
-#: room for rejected ones; each fit takes ~0.2 s, so the check stays a second or two.
-TDC_CHECK_CYLINDER_CYCLES = 8
+#: room for two rejected ones.
+TDC_CHECK_CYLINDER_CYCLES = FIRED_MIN_CYCLES + 2
+#: The check's search grids, deg: its threshold is 3 deg, so the estimate need not be finer than
+#: 0.2 deg (half the fits of ``crankpress tdc --fired``'s 0.5, 0.1, 0.02 deg).
+TDC_CHECK_STEPS_DEG = (1.0, 0.2)
 
 
 @dataclass
 class PressureSample:
     """A listener of the chain keeping the first engine cycles of
     :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning`):
-    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and the
-    two at the ends of the record (a window there is incomplete)."""
+    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and one more
+    (a cylinder-cycle's window reaches into the engine cycles beside it)."""
 
     n_cylinders: int = 1
     blocks: list = field(default_factory=list)
@@ -831,7 +842,7 @@ class PressureSample:
     def __call__(self, block: object) -> None:
         from ..recording.blocks import CylinderPressure
 
-        limit = 2 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
+        limit = 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
         if isinstance(block, CylinderPressure) and len(self.blocks) < limit:
             self.blocks.append(block)
 
@@ -877,7 +888,8 @@ def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Seque
     if cont is None:
         return None
     first, step, p = cont
-    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders)
+    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
+                                  steps_deg=TDC_CHECK_STEPS_DEG)
     if res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
         return None
     estimate = _wrap_180(stated_deg + res.offset_deg)
