@@ -346,12 +346,13 @@ def _polytropic_fit(v_m3: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
     """(residual sum of squares, n) of ``p = C V^-n + dp`` by least squares, ``C``, ``dp``
     linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset)."""
     lv = np.log(v_m3 / v_m3.max())
-    ones = np.ones_like(lv)
+    pc = p_bar - p_bar.mean()
 
-    def rss(n: float) -> float:
-        a = np.stack([np.exp(-n * lv), ones], axis=1)
-        coef, res, *_ = np.linalg.lstsq(a, p_bar, rcond=None)
-        r = p_bar - a @ coef
+    def rss(n: float) -> float:  # the two-parameter least squares in closed form (centred)
+        x = np.exp(-n * lv)
+        xc = x - x.mean()
+        sxx = float(xc @ xc)
+        r = pc - (float(xc @ pc) / sxx) * xc if sxx > 0 else pc
         return float(r @ r)
 
     opt = minimize_scalar(rss, bounds=POLYTROPIC_N_BOUNDS, method="bounded", options={"xatol": 1e-4})
@@ -379,7 +380,8 @@ def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: 
 
 
 def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray,
-                        guess_deg: float, search_deg: tuple = (-25.0, 15.0)) -> dict[str, float] | str:
+                        guess_deg: float, search_deg: tuple = (-25.0, 15.0),
+                        steps_deg: tuple = (0.5, 0.1, 0.02)) -> dict[str, float] | str:
     """TDC position of one fired trace from its compression before combustion, or why not.
 
     The trace is fitted with ``p = C V(x - d)^-n + dp`` over a window fixed in the data,
@@ -395,6 +397,9 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         Pressure at ``x_deg`` (pegged or not: ``dp`` absorbs a constant), bar.
     guess_deg : float
         Rough TDC position, e.g. the angle of peak pressure minus 10 deg.
+    steps_deg : tuple of float
+        The grids ``d`` is searched on, coarse to fine (each but the first over +-10 steps around
+        the best of the one before).
 
     Returns
     -------
@@ -406,7 +411,7 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         return "incomplete trace (an excluded revolution or the end of the record)"
     d = guess_deg
     lo, hi = search_deg
-    for step in (0.5, 0.1, 0.02):
+    for step in steps_deg:
         soc = _soc_deg(geom, x_deg, p_bar, d, 1.32)
         if not math.isfinite(soc):
             return "no combustion (no heat release: a motored cycle)"
@@ -420,7 +425,7 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         rss = [_polytropic_fit(geom.cylinder_volume_m3(x - g), p)[0] for g in grid]
         j = int(np.argmin(rss))
         if j in (0, grid.size - 1):
-            if step == 0.5:
+            if step == steps_deg[0]:
                 return f"compression fit failed (no minimum within {lo:+g}..{hi:+g} deg of {d:+.1f} deg)"
             j = min(max(j, 1), grid.size - 2)
         r0, r1, r2 = rss[j - 1], rss[j], rss[j + 1]  # vertex of the parabola through the best three
@@ -676,7 +681,8 @@ def _drop_outliers(per: dict[int, list[float]], cycle_of: dict[int, list[int]],
 
 
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
-                            cylinders: Sequence[int] | None = None) -> FiredTdcResult:
+                            cylinders: Sequence[int] | None = None,
+                            steps_deg: tuple = (0.5, 0.1, 0.02)) -> FiredTdcResult:
     """Offset of every usable fired cylinder-cycle of a continuous record in the index frame.
 
     Each cylinder's TDC is first placed roughly, 10 deg before the angle of the peak of its
@@ -688,6 +694,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     geom : EngineGeometry
     first_index, step_deg, p_bar, cylinders
         As :func:`tdc_from_pressure` (processed with offset 0).
+    steps_deg : tuple of float
+        The search grids of :func:`analyse_fired_cycle`.
     """
     n, n_col = p_bar.shape
     cyls = list(cylinders or range(1, n_col + 1))
@@ -736,7 +744,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
                                                   f"its mirror image about {axis:+.1f} deg; fired: more than "
                                                   f"{100 * MOTORED_MAX_ASYMMETRY:g} %)"))
                         continue
-            res = analyse_fired_cycle(geom, x_local, trace, 0.0)
+            res = analyse_fired_cycle(geom, x_local, trace, 0.0, steps_deg=steps_deg)
             if isinstance(res, str):
                 rejected.append((kc, cyl, res))
                 continue
@@ -804,3 +812,88 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     if skipped:
         res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
     return res
+
+
+# ---- a stated offset against the fired cycles (crankpress process) -------------------------------
+#: A stated TDC offset further than this from the fired-cycle estimate is warned about, deg. The
+#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.38 .. +0.19 deg on the
+#: simulator's fired recordings, plus up to -0.9 deg of bias from wall heat loss and blow-by on a real
+#: engine, so |error| <= 1.3 deg; the median of at least FIRED_MIN_CYCLES cylinder-cycles whose spread
+#: is at most FIRED_MAX_STD_DEG (2 deg) is off by at most 2 / sqrt(3) = 1.2 deg more at one standard
+#: error. 3 deg clears both (2.5 deg), and an offset wrong by 3 deg moves IMEP by several percent.
+TDC_DISAGREE_DEG = 3.0
+#: Cylinder-cycles the check fits (of the first engine cycles of the record): FIRED_MIN_CYCLES with
+#: room for two rejected ones.
+TDC_CHECK_CYLINDER_CYCLES = FIRED_MIN_CYCLES + 2
+#: The check's search grids, deg: its threshold is 3 deg, so the estimate need not be finer than
+#: 0.2 deg (half the fits of ``crankpress tdc --fired``'s 0.5, 0.1, 0.02 deg).
+TDC_CHECK_STEPS_DEG = (1.0, 0.2)
+
+
+@dataclass
+class PressureSample:
+    """A listener of the chain keeping the first engine cycles of
+    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning`):
+    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and one more
+    (a cylinder-cycle's window reaches into the engine cycles beside it)."""
+
+    n_cylinders: int = 1
+    blocks: list = field(default_factory=list)
+
+    def __call__(self, block: object) -> None:
+        from ..recording.blocks import CylinderPressure
+
+        limit = 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
+        if isinstance(block, CylinderPressure) and len(self.blocks) < limit:
+            self.blocks.append(block)
+
+
+def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
+              cylinders: Sequence[int] | None) -> np.ndarray:
+    """``p_bar`` with every cylinder-cycle pegged again in a frame of its own: its TDC guessed 10 deg
+    before its peak (within 90 deg of the nominal TDC), a polytropic compression ``C V^-1.32 + dp``
+    fitted from 100 to 30 deg before it and ``dp`` taken off. The pegging of the processing was done
+    in the frame of the stated offset, and if that is wrong, so is its pegging, which makes the
+    apparent heat release start far too early (:func:`_soc_deg`) and rejects every cycle."""
+    out = p_bar.copy()
+    n, n_col = p_bar.shape
+    theta = step_deg * (first_index + np.arange(n))
+    for col, cyl in enumerate(cylinders or range(1, n_col + 1)):
+        tdc0 = geom.firing_tdc_deg[cyl - 1]
+        for k in range(math.floor((theta[0] - tdc0) / CYCLE_DEG), math.ceil((theta[-1] - tdc0) / CYCLE_DEG) + 1):
+            c = tdc0 + CYCLE_DEG * k
+            near = np.flatnonzero(np.abs(theta - c) <= 90.0)
+            if near.size < 2 or not np.all(np.isfinite(p_bar[near, col])):
+                continue
+            g = theta[near[int(np.argmax(p_bar[near, col]))]] - 10.0
+            fit = np.flatnonzero((theta >= g - 100.0) & (theta <= g - 30.0))
+            if fit.size < 10 or not np.all(np.isfinite(p_bar[fit, col])):
+                continue
+            a = np.stack([geom.cylinder_volume_m3(theta[fit] - g) ** -1.32, np.ones(fit.size)], axis=1)
+            dp = float(np.linalg.lstsq(a, p_bar[fit, col], rcond=None)[0][1])
+            span = (theta >= c - 360.0) & (theta < c + 360.0)
+            out[span, col] -= dp
+    return out
+
+
+def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Sequence[CylinderPressure],
+                          cylinders: Sequence[int] | None, fix: str) -> str | None:
+    """A warning when the fired cycles of ``blocks`` (processed with the stated offset) put the TDC
+    more than :data:`TDC_DISAGREE_DEG` from where ``stated_deg`` puts it, else None (also for motored
+    cycles, and when no fired estimate is usable: too few or too scattered cycles).
+
+    The blocks are in the frame of the stated offset, so :func:`fired_tdc_from_pressure` measures the
+    residual: the estimate is ``stated + residual``. ``fix``: the command that makes it right.
+    """
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    first, step, p = cont
+    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
+                                  steps_deg=TDC_CHECK_STEPS_DEG)
+    if res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
+        return None
+    estimate = _wrap_180(stated_deg + res.offset_deg)
+    return (f"the stated tdc_offset_deg = {stated_deg:+.2f} deg disagrees with the fired-cycle estimate "
+            f"{estimate:+.2f} deg ({res.n} cylinder-cycles, spread {res.std_deg:.2f} deg; more than "
+            f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .options import FRACTION, add_command, add_input, add_output, add_write_options, crank_step
 
 if TYPE_CHECKING:
-    from pathlib import Path
-
     from ..engine_description import EngineDescription
     from ..process.calibration import EncoderCalibration
+    from ..process.offline import ProcessSummary
     from ..process.tooth_calibration import ToothCalibration
     from ..recording.info import RecordingInfo
 
@@ -219,13 +220,35 @@ def run_process(args: argparse.Namespace) -> int:
     summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
                                 progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
                                 listeners=block_listener(viewer, batch_s=10.0, raw_kinematics=False, compact=True),
-                                **tdc_options)
+                                check_tdc_offset=not tdc_options and info.chain != "angle", **tdc_options)
     if viewer is not None:
         viewer.close()
     summary.tdc_note = tdc_note
+    refusal = _refuse_unusable(summary, args.file)
     print(format_summary(summary))
-    derived = sum(n for name, n in summary.counts.items() if name != "Marker")
-    return 0 if derived else 1  # a file with nothing derived (a wheel that never synchronised) is no result
+    if refusal is None:
+        return 0
+    print(refusal, file=sys.stderr)
+    return 1
+
+
+def _refuse_unusable(summary: ProcessSummary, source: Path) -> str | None:
+    """None, or the error line when the run gave no usable result
+    (:func:`~crankpress.process.offline.no_usable_result`; ``process`` then exits 1). A file without
+    a single cycle is removed (before the summary is printed, which then says so); one whose cycles
+    are all flagged is kept: its flags say, cycle by cycle, why no figure can be used
+    (``crankpress info``, ``view``)."""
+    from ..process.offline import no_usable_result
+
+    why = no_usable_result(summary)
+    if why is None:
+        return None
+    if summary.flags:
+        kept = f"{summary.path} kept for its flags (crankpress info)"
+    else:
+        summary.path.unlink(missing_ok=True)
+        kept = "no file kept"
+    return f"error: {source}: no usable cycle ({why}): {kept}"
 
 
 def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
