@@ -78,6 +78,8 @@ def test_export_with_pressure_volts_processes_like_the_original(sim, suffix, del
     cols = [t, *v.T, _ticks(rec, "rev").astype(float), _ticks(rec, "deg").astype(float)]
     path = _write(d / f"export{suffix}", header, cols, delimiter, decimal)
     extra = '[csv]\ntime_column = "Time [s]"\n' + ('decimal = ","\n' if decimal == "," else "")
+    offset_deg = rec.metadata["sensors"]["encoder"]["index_angle_deg"]  # stated, as the original states it
+    extra += f"[engine]\ntdc_offset_deg = {offset_deg!r}\n"
     (d / "m.toml").write_text(_mapping(chans, extra))
     out = d / f"imp{suffix}.mcap"
     assert main(["import", str(path), "--map", str(d / "m.toml"), "-o", str(out), "-q", "--overwrite"]) == 0

@@ -35,6 +35,9 @@ high = 4.0
 column = "Pressure [V]"
 unit = "bar"
 unit_per_volt = 15.0
+
+[engine]
+tdc_offset_deg = -0.65                   # the bench engine's (BENCH_INDEX_DEG): its cycles are usable
 """
 
 

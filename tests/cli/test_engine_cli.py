@@ -141,7 +141,10 @@ def test_no_description_warns_and_engine_file_overrides(bed, tmp_path):
     speed = float(info.split("speed_rpm=")[1].split(" ")[0])
     assert abs(speed - 1200.0) < 15.0 and "load_nm=?" in info and "(measured: revolutions per time)" in info
     rc, _, err = cli(d, "process", str(out), "--encoder", "enc.json", "-o", str(tmp_path / "p0.mcap"), "-q")
-    assert rc == 0 and err.count(WARNING) == 1 and "3 cylinders, CR 10" in err and "engine-config" in err
+    # no offset stated, and the defaults' geometry gives no fired estimate: every cycle is flagged TDC_UNKNOWN, the
+    # file kept for its flags, and the command says there is no usable cycle (status 1)
+    assert rc == 1 and err.count(WARNING) == 1 and "3 cylinders, CR 10" in err and "engine-config" in err
+    assert "no usable cycle" in err
     assert open_recording(tmp_path / "p0.mcap").metadata["provenance"]["engine"].startswith("built-in defaults")
     # the defaults give the 999 cc engine's IMEP too low by its displacement ratio, and angles -phi
     m0 = _metrics(tmp_path / "p0.mcap")

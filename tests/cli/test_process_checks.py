@@ -95,20 +95,19 @@ def test_adc_at_the_rail_every_cycle_exits_non_zero(tmp_path, capsys):
         load_cycles(tmp_path / "p.mcap")
 
 
-def test_no_complete_cycle_exits_non_zero_and_keeps_no_file(tmp_path, capsys):
-    """The same column mapped to the index and the degree marks: every revolution is excluded, no
-    cycle is complete; `process` says why, exits 1 and leaves no derived file."""
+def test_same_column_as_index_and_marks_is_refused_at_import(tmp_path, capsys):
+    """The same column mapped to the index and the degree marks: 360 "revolutions" per turn give
+    a crank speed no engine runs at, refused at import (before processing could exclude every
+    revolution), naming the speed; no recording is left."""
     _bench(tmp_path)
     mapping = BENCH_MAP.replace('column = "TDC [V]"', 'column = "Encoder A [V]"')
     (tmp_path / "same.toml").write_text(mapping)
     assert main(["import", str(tmp_path / "bench.csv"), "--map", str(tmp_path / "same.toml"),
-                 "-o", str(tmp_path / "same.mcap"), "-q"]) == 0
-    capsys.readouterr()
-    assert main(["process", str(tmp_path / "same.mcap"), "-o", str(tmp_path / "same_p.mcap"), "-q"]) == 1
+                 "-o", str(tmp_path / "same.mcap"), "-q"]) == 2
     err = capsys.readouterr().err
-    assert "no usable cycle" in err and "no file kept" in err and str(tmp_path / "same.mcap") in err
-    assert not (tmp_path / "same_p.mcap").exists()
-    assert not list(tmp_path.glob("same_p*"))
+    print(err)
+    assert "rpm" in err and "bench.csv" in err, err
+    assert not list(tmp_path.glob("same.mcap*"))
 
 
 def test_empty_index_topic_exits_non_zero(tmp_path, capsys):

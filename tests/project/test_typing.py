@@ -92,6 +92,7 @@ ANNOTATED_MODULES = [
     "crankpress.process.pipeline",
     "crankpress.process.pressure",
     "crankpress.process.revolutions",
+    "crankpress.process.saturation",
     "crankpress.process.simd",
     "crankpress.process.state",
     "crankpress.process.synthesis",

@@ -65,7 +65,10 @@ def test_concatenated_copies_keep_one(runs, tmp_path, capsys, monkeypatch):
     # the example of docs/recording-format.md is this run (the library's version aside)
     doc = (Path(__file__).resolve().parents[2] / "docs" / "recording-format.md").read_text()
     example = doc.split("```\njoined.mcap holds")[1].split("```")[0]
-    assert re.sub(r"library '.*?'", "", "joined.mcap holds" + example) == re.sub(r"library '.*?'", "", cap.out)
+    def shape(text):  # the library's version and the file's size (its metadata grows with the format) aside
+        return re.sub(r"byte \d+", "byte N", re.sub(r"library '.*?'", "", text))
+
+    assert shape("joined.mcap holds" + example) == shape(cap.out)
     assert cap.err.startswith("joined.mcap: not one recording: ")
     assert cap.err.split(": ", 2)[2].strip() in " ".join(doc.replace("`", "").split())
     original = messages(fired)
