@@ -2,7 +2,6 @@
 offsets finite and giving a plausible pressure, stated rates agreeing with the file's own, and a
 crank speed a running engine can have."""
 
-import nptdms
 import numpy as np
 import pytest
 
@@ -133,23 +132,13 @@ def test_tdms_good_file_imports(bed, capsys):
 
 def test_tdms_scale_slope_that_puts_the_pressure_out_of_range_is_refused(bed):
     """A DAQmx NI_Scale slope of 1e6 (volts per code, 1e6 times too large)."""
-    rec = open_recording(bed / "run.mcap")
-    adc = rec.blocks("/raw/adc")
-    codes = np.concatenate([b.codes for b in adc])
-    objs = [nptdms.RootObject({})]
-    for role, name in (("rev", "rev ticks"), ("deg", "deg ticks")):
-        b = rec.blocks(f"/raw/encoder/{role}")
-        objs.append(nptdms.ChannelObject("Encoder", name, np.concatenate([x.ticks for x in b]),
-                                         {"timebase_hz": b[0].timebase_hz}))
-    names = {"p_cyl1": "Cylinder 1", "p_cyl2": "Cylinder 2", "p_cyl3": "Cylinder 3", "p_man": "MAP"}
-    for j, ch in enumerate(adc[0].channels):
+    def scaled_by_slope(j, ch, props):
         slope = 1e6 if ch.name == "p_cyl2" else ch.volts_per_code
-        props = {"wf_increment": 1.0 / adc[0].sample_rate_hz, "unit_string": "V", "NI_Number_Of_Scales": np.int32(1),
-                 "NI_Scale[0]_Scale_Type": "Linear", "NI_Scale[0]_Linear_Slope": slope,
-                 "NI_Scale[0]_Linear_Y_Intercept": ch.volts_offset, "unit_per_volt": ch.unit_per_volt}
-        objs.append(nptdms.ChannelObject("ADC", names[ch.name], np.ascontiguousarray(codes[:, j]), props))
-    with nptdms.TdmsWriter(str(bed / "slope.tdms")) as w:
-        w.write_segment(objs)
+        return {"wf_increment": props["wf_increment"], "unit_string": "V", "NI_Number_Of_Scales": np.int32(1),
+                "NI_Scale[0]_Scale_Type": "Linear", "NI_Scale[0]_Linear_Slope": slope,
+                "NI_Scale[0]_Linear_Y_Intercept": ch.volts_offset, "unit_per_volt": ch.unit_per_volt}
+
+    _write_tdms(bed / "slope.tdms", open_recording(bed / "run.mcap"), channel_props=scaled_by_slope)
     good = TdmsSource(bed / "slope.tdms", _write(bed, "g.toml", MAP.replace('channel = "Cylinder 2"',
                                                                             'channel = "Cylinder 1"')))
     assert sum(1 for _ in good.blocks()) > 0  # the other channels, the same chain: accepted
@@ -196,22 +185,15 @@ def test_an_angle_export_at_an_implausible_speed_is_refused(tmp_path, capsys, sp
 
 def test_a_tdms_unit_string_is_read_as_a_daq_spells_it(bed):
     """unit_string "PSI" (the channel's scaled unit) converts; "deg C" is refused naming the property."""
+    psi_bar = PRESSURE_UNITS["psi"]
+
+    def in_psi(j, ch, props):
+        return {**props, "unit_per_volt": ch.unit_per_volt / psi_bar, "unit_offset": ch.unit_offset / psi_bar,
+                "unit_string": "PSI" if j < 3 else "deg C"}
+
     rec = open_recording(bed / "run.mcap")
     adc = rec.blocks("/raw/adc")
-    codes = np.concatenate([b.codes for b in adc])
-    objs = [nptdms.RootObject({})]
-    for role, name in (("rev", "rev ticks"), ("deg", "deg ticks")):
-        b = rec.blocks(f"/raw/encoder/{role}")
-        objs.append(nptdms.ChannelObject("Encoder", name, np.concatenate([x.ticks for x in b]),
-                                         {"timebase_hz": b[0].timebase_hz}))
-    names = {"p_cyl1": "Cylinder 1", "p_cyl2": "Cylinder 2", "p_cyl3": "Cylinder 3", "p_man": "MAP"}
-    for j, ch in enumerate(adc[0].channels):
-        props = {"wf_increment": 1.0 / adc[0].sample_rate_hz, "volts_per_code": ch.volts_per_code,
-                 "volts_offset": ch.volts_offset, "unit_per_volt": ch.unit_per_volt / 0.0689475729,
-                 "unit_offset": ch.unit_offset / 0.0689475729, "unit_string": "PSI" if j < 3 else "deg C"}
-        objs.append(nptdms.ChannelObject("ADC", names[ch.name], np.ascontiguousarray(codes[:, j]), props))
-    with nptdms.TdmsWriter(str(bed / "psi.tdms")) as w:
-        w.write_segment(objs)
+    _write_tdms(bed / "psi.tdms", rec, channel_props=in_psi)
     cyl = MAP[:MAP.index("[analog.channels.p_man]")]
     blocks = [b for b in TdmsSource(bed / "psi.tdms", _write(bed, "c.toml", cyl)).blocks() if hasattr(b, "channels")]
     got = blocks[0].channels[0]

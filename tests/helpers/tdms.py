@@ -27,7 +27,9 @@ def _cat(blocks, field):
     return np.concatenate([getattr(b, field) for b in blocks])
 
 
-def _write_tdms(path, rec, *, deg_dtype=np.uint32, drop=None):
+def _write_tdms(path, rec, *, deg_dtype=np.uint32, drop=None, channel_props=None):
+    """``rec``'s counters and ADC codes as a DAQ's TDMS file; ``channel_props(j, channel, props)``
+    returns the properties of ADC channel ``j`` instead of the scaling ``props`` it is given."""
     objs = [nptdms.RootObject({"operator": "test", "rig": "sim"})]
     enc = {"rev": "rev ticks", "deg": "deg ticks"}
     for role, name in enc.items():
@@ -46,6 +48,8 @@ def _write_tdms(path, rec, *, deg_dtype=np.uint32, drop=None):
                  "unit_string": ch.unit, "wf_increment": 1.0 / adc[0].sample_rate_hz}
         if ch.name != "p_man":
             props["sensor"] = ch.sensor
+        if channel_props is not None:
+            props = channel_props(j, ch, props)
         objs.append(nptdms.ChannelObject("ADC", names[ch.name], np.ascontiguousarray(codes[:, j]), props))
     with nptdms.TdmsWriter(str(path)) as w:
         w.write_segment(objs)
