@@ -12,11 +12,29 @@ if hasattr(_signal, "pthread_sigmask"):
     _signal.pthread_sigmask(_signal.SIG_BLOCK, {_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP})
 
 from crankpress.cli import main  # noqa: E402  (after the signals are held)
+from crankpress.cli.signals import INTERRUPTED_STATUS  # noqa: E402
 
 
 def run() -> int:
-    """The ``crankpress`` command: :func:`~crankpress.cli.main` on the process's command line."""
-    return main()
+    """The ``crankpress`` command: :func:`~crankpress.cli.main` on the process's command line.
+
+    A command ended by a signal has removed its unfinished outputs and printed its line; it
+    leaves with status 130 at once (streams flushed), because the interpreter's own exit can
+    turn a KeyboardInterrupt it saw pass by into death by SIGINT (status -2), which was seen
+    on a loaded machine.
+    """
+    status = main()
+    if status == INTERRUPTED_STATUS:
+        import os
+        import sys
+
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status)
+    return status
 
 
 if __name__ == "__main__":
