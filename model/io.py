@@ -49,6 +49,7 @@ import numpy as np
 from crankpress.documents import loads_json
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
+from crankpress.plausibility import PRESSURE_LIMIT_BAR
 from crankpress.recording.output import atomic_outputs
 
 if TYPE_CHECKING:
@@ -261,7 +262,7 @@ MAX_WEIGHT = 1.0e6
 #: Largest magnitude of a pressure a model stores (bar): an offset or scale of the target,
 #: the physical inverse's clipping range and p0, the average cycle. Cylinder-pressure sensors
 #: end at 250-500 bar; twice the largest range leaves room for any engine.
-MAX_PRESSURE_BAR = 1000.0
+MAX_PRESSURE_BAR = 2.0 * PRESSURE_LIMIT_BAR
 #: Largest magnitude of a kinematic quantity a model stores in its input's unit (an input
 #: offset or scale, an inverse model's centre and half range): crank speeds stay below
 #: 20,000 rpm (2100 rad/s), accelerations below ~1e5 rad/s^2 (a gas torque of 1 kNm on a crank

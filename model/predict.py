@@ -11,6 +11,7 @@ import numpy as np
 
 from .. import __version__
 from ..conventions import CYCLE_DEG
+from ..plausibility import PRESSURE_LIMIT_BAR
 from ..process.metrics import nanmean
 from ..recording import blocks as B
 from ..recording.recorder import Recorder
@@ -31,12 +32,13 @@ OUTSIDE_KIND = "outside_validity"
 #: and figures are written as NaN).
 IMPLAUSIBLE_KIND = "implausible_reconstruction"
 #: The pressures a reconstruction can have, bar. No cylinder-pressure sensor measures above
-#: 500 bar (the largest ranges; heavy diesels peak at 250-300 bar). The merged trace is
+#: :data:`~crankpress.plausibility.PRESSURE_LIMIT_BAR` (500 bar, the largest ranges; heavy
+#: diesels peak at 250-300 bar), the limit imports check recorded pressure against. The merged trace is
 #: absolute, but a reconstruction carries the model's error: the closed loop's start from zero
 #: delay lines dips to -1.5 bar on a cycle of 15 bar, which `evaluate` scores as an error;
 #: 50 bar below vacuum (10 % of the largest sensor range) is past any fitted model's error.
 #: A sample outside, or one not finite, is no pressure.
-PLAUSIBLE_PRESSURE_BAR = (-50.0, 500.0)
+PLAUSIBLE_PRESSURE_BAR = (-50.0, PRESSURE_LIMIT_BAR)
 
 
 class ImplausibleReconstruction(ValueError):
