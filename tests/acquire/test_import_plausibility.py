@@ -4,6 +4,8 @@ crank speed a running engine can have."""
 
 import numpy as np
 import pytest
+from helpers.own_data_files import SCOPE_FS, angle_csv, bench_signals, doc_files, scope_txt, write_bench_csv
+from helpers.tdms import MAP, _write_tdms
 
 from crankpress.acquire.capture import record
 from crankpress.acquire.csv_import import CsvSource
@@ -14,8 +16,6 @@ from crankpress.acquire.tdms_import import TdmsSource
 from crankpress.cli import main
 from crankpress.plausibility import PRESSURE_UNITS, PressureSpan, median_speed_rpm
 from crankpress.recording.reader import open_recording
-from tests.helpers.own_data_files import SCOPE_FS, angle_csv, bench_signals, doc_files, scope_txt, write_bench_csv
-from tests.helpers.tdms import MAP, _write_tdms
 
 SCOPE_MAP = doc_files()["scope.toml"]
 BENCH_MAP = doc_files()["bench.toml"]

@@ -4,11 +4,11 @@ engine of the simulator, the study, the docs and the test suite's own-data cases
 import sys
 
 import pytest
+from helpers.own_data_files import BED3_CFG, BENCH_CFG, SCOPE_CFG, doc_files
 
 from crankpress.cli.study import sim_config
 from crankpress.engine_description import EngineDescription, EngineFileError, EngineSource, load_engine
 from crankpress.plausibility import GEOMETRY_RANGES, geometry_problem
-from tests.helpers.own_data_files import BED3_CFG, BENCH_CFG, SCOPE_CFG, doc_files
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -154,8 +154,8 @@ def test_other_engines_within_the_ranges_still_load():
 
 
 def test_a_stalling_simulation_ends_with_a_named_error_in_seconds():
-    """The issue's 79 m bore, let past the load-time check: the crank train stalls in the
-    pre-roll; the simulator notices by the simulated time it has used, not after minutes."""
+    """A 79 m bore (a length in mm entered as m), let past the load-time check: the crank train
+    stalls in the pre-roll; the simulator notices by the simulated time it has used, not after minutes."""
     cfg = SimConfig()
     object.__setattr__(cfg.engine, "bore_m", 79.0)  # what validation refuses: the run-time guard behind it
     t0 = time.perf_counter()
