@@ -26,6 +26,7 @@ ANNOTATED_MODULES = [
     "crankpress.conventions",
     "crankpress.documents",
     "crankpress.number_format",
+    "crankpress.wording",
     "crankpress.plausibility",
     "crankpress.engine",
     "crankpress.engine_description",

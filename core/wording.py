@@ -1,0 +1,65 @@
+"""How the command line says numbers and counts: one rule each, used by every command.
+
+* :func:`plural` - ``1 cycle``, ``2 cycles``, ``0 revolutions``.
+* :func:`factor` - a ratio such as a real-time factor or a compression ratio with the
+  precision it deserves (``0.43x``, ``8.2x``, ``114x``); never ``0x``.
+* :func:`seconds` - a duration of data or of wall clock (``0.0530 s``, ``2.85 s``, ``48.0 s``,
+  ``3 min 12 s``); never ``0.0 s`` for a duration that is not nothing.
+* :data:`MAX_LINE_CHARS` - the widest line a command prints (tables wrap or split to fit).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["MAX_LINE_CHARS", "plural", "factor", "seconds"]
+
+#: The widest line any command prints, in characters.
+MAX_LINE_CHARS = 100
+
+_IRREGULAR = {"is": "are", "was": "were", "has": "have", "this": "these", "it": "they"}
+
+
+def plural(count: int, singular: str, plural_form: str | None = None) -> str:
+    """``count`` and the noun in the form the count takes: ``plural(1, "cycle")`` is
+    ``"1 cycle"``, ``plural(3, "cycle")`` ``"3 cycles"``; ``plural_form`` for irregular nouns
+    (``plural(2, "matrix", "matrices")``)."""
+    if count == 1:
+        return f"{count} {singular}"
+    if plural_form is None:
+        if singular in _IRREGULAR:
+            plural_form = _IRREGULAR[singular]
+        elif singular.endswith(("s", "x", "sh", "ch")):
+            plural_form = singular + "es"
+        else:
+            plural_form = singular + "s"
+    return f"{count} {plural_form}"
+
+
+def factor(value: float, unit: str = "x") -> str:
+    """A ratio with two significant figures below 10 and none lost above it: ``0.0043x``,
+    ``0.43x``, ``8.2x``, ``114x``. A ratio that is not a finite number > 0 is ``-``."""
+    if not (math.isfinite(value) and value > 0):
+        return "-"
+    if value >= 99.5:
+        return f"{value:.0f}{unit}"
+    if value >= 9.95:
+        return f"{value:.1f}{unit}"
+    return f"{value:.2g}{unit}"
+
+
+def seconds(value_s: float) -> str:
+    """A duration in seconds as read on a test bed: three significant figures below 100 s
+    (``0.0530 s``, ``2.85 s``, ``48.0 s``), whole seconds up to 10 min, minutes and seconds
+    above. Below 1 ms: ``< 1 ms``; not a finite number >= 0: ``-``."""
+    if not (math.isfinite(value_s) and value_s >= 0):
+        return "-"
+    if value_s < 1e-3:
+        return "< 1 ms" if value_s > 0 else "0 s"
+    if value_s < 99.95:
+        digits = max(0, 2 - math.floor(math.log10(value_s)))
+        return f"{value_s:.{digits}f} s"
+    if value_s < 600:
+        return f"{value_s:.0f} s"
+    minutes, rest = divmod(round(value_s), 60)
+    return f"{minutes} min {rest} s"
