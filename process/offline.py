@@ -22,7 +22,7 @@ from tqdm import tqdm
 from ..conventions import rad_s_to_rpm, revolutions_per_time_rpm
 from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
-from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo, RecordingKind
+from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, TOOTH_PREFIX, RecordingInfo, RecordingKind
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .calibration import EncoderCalibration
@@ -314,9 +314,10 @@ def describe_pressure(pressure: dict) -> str:
 
 def measured_speed_rpm(rec: Recording) -> float | None:
     """Crank speed of a recording as revolutions per time, rpm, measured from its data: the
-    1 ppr edges of a raw encoder recording (revolutions over their time span) or the derived
-    kinematics of a processed one (the angle of every segment over its time span); None when
-    it has neither. :func:`mean_omega_over_angle_rpm` is the mean over angle samples."""
+    1 ppr edges of a raw encoder recording (revolutions over their time span), the teeth of a
+    raw tooth-wheel recording (:func:`_tooth_speed_rpm`) or the derived kinematics of a processed
+    one (the angle of every segment over its time span); None when it has none of them.
+    :func:`mean_omega_over_angle_rpm` is the mean over angle samples."""
     from .edges import EdgeState, edges_step
 
     topics = {t.topic for t in rec.topics()}
@@ -332,6 +333,9 @@ def measured_speed_rpm(rec: Recording) -> float | None:
                 last, n = t[-1], n + len(t)
         if n >= 2 and first is not None and last is not None and last > first:
             return 60.0 * (n - 1) / (last - first)
+    wheels = sorted(t for t in topics if t.startswith(TOOTH_PREFIX))
+    if wheels and "/derived/kinematics" not in topics:
+        return _tooth_speed_rpm(rec, wheels[0])
     if "/derived/kinematics" in topics:
         spans: dict[int, list] = {}  # segment -> [first angle, first time, last angle, last time]
         for b in read_blocks(rec, ["/derived/kinematics"]):
@@ -344,6 +348,40 @@ def measured_speed_rpm(rec: Recording) -> float | None:
         if time > 0:
             return revolutions_per_time_rpm(angle, time)
     return None
+
+
+def _tooth_speed_rpm(rec: Recording, topic: str) -> float | None:
+    """Revolutions per time, rpm, of the teeth of ``topic``: whole revolutions from a tooth
+    after a gap (the block's ``gap`` flags) to the same tooth later, over their time span, in
+    every run of teeth without a loss (``first_tooth`` continuing); None under one revolution."""
+    from ..wheel import Wheel
+
+    revolutions, span_s = 0, 0.0
+    flags: list[float] = []  # times of the flagged teeth of the current run, s
+    per_rev, next_tooth, last_tick, t_s = 1, -1, 0, 0.0
+
+    def close_run() -> None:
+        nonlocal revolutions, span_s
+        whole = (len(flags) - 1) // per_rev
+        if whole > 0:
+            revolutions, span_s = revolutions + whole, span_s + flags[whole * per_rev] - flags[0]
+        flags.clear()
+
+    for _, _, block in rec.iter_messages([topic]):
+        if not isinstance(block, B.ToothBlock) or not len(block.ticks):
+            continue
+        if block.first_tooth != next_tooth:
+            close_run()
+            wheel = Wheel.from_pattern(block.pattern) if block.pattern else Wheel.missing_tooth(block.teeth,
+                                                                                                block.missing)
+            per_rev, last_tick = max(int(wheel.sync_tables.event.sum()), 1), int(block.ticks[0])
+        ticks = np.concatenate([[last_tick], block.ticks.astype(np.int64)])
+        times = t_s + np.cumsum(np.diff(ticks) % (1 << block.bits)) / block.timer_hz
+        flags.extend(times[block.gap.astype(bool)].tolist())
+        t_s, last_tick = float(times[-1]), int(ticks[-1])
+        next_tooth = block.first_tooth + len(block.ticks)
+    close_run()
+    return 60.0 * revolutions / span_s if span_s > 0 else None
 
 
 def mean_omega_over_angle_rpm(rec: Recording) -> float | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import sys
 from pathlib import Path
 
@@ -24,9 +25,10 @@ typical session (docs/tutorial.md walks through it):
   crankpress record --coast-down -o recordings/coastdown.mcap
   crankpress calibrate recordings/coastdown.mcap -o recordings/encoder.json
   crankpress record --rpm 1000 --load 10 --cycles 400 -o recordings/nominal.mcap
-  crankpress process recordings/nominal.mcap --encoder recordings/encoder.json -o recordings/nominal_p.mcap
-  crankpress train recordings/nominal_p.mcap -o models/va
-  crankpress view recordings/nominal_p.mcap --model models/va.json
+  crankpress process recordings/nominal.mcap --encoder recordings/encoder.json \\
+      -o recordings/nominal_processed.mcap
+  crankpress train recordings/nominal_processed.mcap -o models/va
+  crankpress view recordings/nominal_processed.mcap --model models/va.json
 """
 
 
@@ -73,6 +75,20 @@ INTERNAL_ERROR_STATUS = 3
 _DECODE_ERRORS = ("TOMLDecodeError", "JSONDecodeError", "UnicodeDecodeError")
 
 
+#: What to do about an error of the operating system, by errno (None: any other).
+_OS_ADVICE = {
+    errno.ENOSPC: "free space on that disk, or write to another one",
+    errno.ENOENT: "check the path",
+    errno.ENOTDIR: "check the path",
+    errno.EISDIR: "give a file, not a folder",
+    errno.EACCES: "check the file's permissions, or use another path",
+    errno.EPERM: "check the file's permissions, or use another path",
+    errno.EROFS: "write to another folder",
+    errno.EEXIST: "remove it, or choose another name",
+    None: "check the path and the disk",
+}
+
+
 def is_own_error(exc: BaseException) -> bool:
     """Whether ``exc`` says what is wrong with the input in crankpress's words (or the
     system's, for a file): an error class of crankpress, an OSError, a malformed TOML/JSON
@@ -108,7 +124,9 @@ def error_line(exc: BaseException) -> str:
     (``main`` adds what the command was doing).
     """
     if isinstance(exc, OSError) and exc.filename is not None:
-        text = f"{exc.filename}: {exc.strerror or exc}"
+        text = f"{exc.filename}: {exc.strerror or exc}; {_OS_ADVICE.get(exc.errno, _OS_ADVICE[None])}"
+    elif isinstance(exc, OSError) and exc.errno is not None:
+        text = f"{exc}; {_OS_ADVICE.get(exc.errno, _OS_ADVICE[None])}"
     elif is_own_error(exc):
         text = str(exc) or type(exc).__name__
     elif isinstance(exc, MemoryError):

@@ -29,8 +29,8 @@ def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = Non
             "angle": "an angle-domain export (its angle is the file's column)"}[chain]
     for flag, path in (("--encoder", encoder), ("--tooth-calibration", tooth_calibration)):
         if path is not None and flag != takes:
-            hint = f"; it takes {takes} (from `crankpress calibrate` on {source})" if takes else \
-                "; it takes no calibration"
+            hint = f"; pass {takes} instead (a table from `crankpress calibrate` on {source})" if takes else \
+                "; leave it out (this recording takes no calibration)"
             raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
 
 
@@ -117,9 +117,9 @@ def check_calibration_method(method: str, mode: str | None, path: Path) -> None:
     if method == "overrun" and mode in ("test_point", "coast_down"):
         what = "a fired test point" if mode == "test_point" else "a coast-down (use --method coast_down)"
         raise ValueError(f"--method overrun: {path} is {what} (test_point.mode = {mode!r}); the overrun method "
-                         "needs a fuel cut-off, the engine turning without combustion (mode 'motored': `crankpress "
-                         "record --motored`, or [operating_point] mode = \"motored\" in the engine description "
-                         "of an import)")
+                         "needs a fuel cut-off, the engine turning without combustion; record a motored run "
+                         "(`crankpress record --motored`, or [operating_point] mode = \"motored\" in the engine "
+                         "description of an import)")
     if method == "coast_down" and mode not in (None, "coast_down"):
         print(f"warning: {path} is a {mode} recording, not a coast-down; the table may be poor "
               "(--method overrun is for a fuel cut-off)")
@@ -151,8 +151,10 @@ def add_process(sub: argparse._SubParsersAction) -> None:
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/cli/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=crank_step(360.0, 10.0, "1.0, or 0.5 for a finer grid"), default=1.0,
-                   help="crank-angle grid step, deg: a multiple of 0.1 that divides 360, at most 10 "
-                        "(default %(default)s)")
+                   help="crank-angle grid step, deg, of the pressure and, on an encoder, of the speed and "
+                        "acceleration: a multiple of 0.1 that divides 360, at most 10 (default %(default)s); on a "
+                        "tooth wheel the speed and acceleration are on the tooth pitch, cut into the fewest equal "
+                        "parts that give more than 36 samples a revolution (6 deg on a 60-2 wheel, 5 on a 36-1)")
     from ..engine_description import PEGGING_METHODS
 
     p.add_argument("--pegging", choices=PEGGING_METHODS, default="auto",
