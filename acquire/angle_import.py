@@ -93,7 +93,7 @@ def _read_toml(path: str | Path) -> tuple[dict, str]:
     try:
         return loads_toml(text), text
     except tomllib.TOMLDecodeError as exc:
-        raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
+        raise SourceError(f"mapping {path}: not valid TOML: {exc}; fix the TOML (see docs/importing.md)") from exc
 
 
 def is_angle_mapping(path: str | Path) -> bool:
@@ -232,7 +232,7 @@ class _Table:
 
     def index(self, name: str, where: str) -> None:
         if name not in self.names:
-            raise SourceError(f"{self.path}: [{where}] column {name!r} is not in the file; its columns: "
+            raise SourceError(f"{self.path}: [{where}] column {name!r} is not in the file; name one of its columns: "
                               f"{', '.join(repr(n) for n in self.names if n)}")
 
     def glob(self, pattern: str, where: str) -> list[str]:
@@ -283,7 +283,7 @@ class AngleSource(Source):
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such file")
         if self.path.stat().st_size == 0:
-            raise SourceError(f"{self.path}: the file is empty")
+            raise SourceError(f"{self.path}: the file is empty; give the export with its data")
         self.map = mapping if isinstance(mapping, AngleMap) else load_angle_map(mapping)
         m = self.map
         a = m.angle

@@ -44,11 +44,12 @@ def _open_log(path):
         raise SourceError(f"{path}: not a CAN log this import reads "
                           f"({', '.join(CAN_LOG_SUFFIXES)})")
     if path.stat().st_size == 0:
-        raise SourceError(f"{path}: the CAN log is empty")
+        raise SourceError(f"{path}: the CAN log is empty; give a log with frames")
     try:
         return can.LogReader(str(path))
     except Exception as exc:  # each format's reader fails its own way on a foreign file
-        raise SourceError(f"{path}: cannot open as a CAN log: {exc}") from exc
+        raise SourceError(f"{path}: cannot open as a CAN log: {exc}; check that it is a complete .blf, .asc, "
+                          "candump .log or .trc file (export it again from the logger)") from exc
 
 
 #: The start of a .blf file header: signature, header size, application and API version

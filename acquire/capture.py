@@ -177,7 +177,8 @@ def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: 
     if isinstance(can, dict) and can.get("interface") is not None:
         where += f" {can['interface']}:{can.get('channel')}"
     raise NothingReceived(f"received nothing in {time.perf_counter() - t_start:.1f} s from {where}: no file kept"
-                          f"{why}") from None
+                          f"{why}; check that the source is connected and sending (on a CAN bus also --channel, "
+                          "--tooth-id and --status-id)") from None
 
 
 def _cycles(summary: RecordSummary) -> int:

@@ -112,7 +112,7 @@ class CsvSource(MappedFileSource):
         self.block_s = block_s
         c = self.map.csv
         if self.path.stat().st_size == 0:
-            raise SourceError(f"{self.path}: the file is empty")
+            raise SourceError(f"{self.path}: the file is empty; give the export with its data")
         self.table = self._table(self.path)
         unit = c.get("time_unit", "s")
         if unit not in TIME_UNITS:
@@ -283,7 +283,8 @@ class CsvSource(MappedFileSource):
                                       "counter ticks must be whole numbers 0 .. 2**32 - 1")
                 v = v.astype(np.uint32)
             if v.size == 0:
-                raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty")
+                raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty; map a column "
+                                  "that holds samples")
             return v, {}, self._fs
 
         return build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), read, block_s=self.block_s,

@@ -221,7 +221,7 @@ def check_keys(where: str, table: object, allowed: set) -> dict:
     unknown = sorted(set(table) - allowed)
     if unknown:
         raise SourceError(f"mapping: unknown key(s) {', '.join(unknown)} in [{where}]; "
-                          f"allowed: {', '.join(sorted(allowed))}")
+                          f"use one of: {', '.join(sorted(allowed))}")
     for key in ("group", "channel", "column", "file", "unit", "sensor", "kind"):
         if key in table and not isinstance(table[key], str):
             raise SourceError(f"mapping: [{where}] {key} = {table[key]!r} must be a string "
@@ -250,11 +250,11 @@ def load_map(path: str | Path) -> ImportMap:
     try:
         data = loads_toml(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SourceError(f"mapping {path}: not valid TOML: {exc}") from exc
+        raise SourceError(f"mapping {path}: not valid TOML: {exc}; fix the TOML (see docs/importing.md)") from exc
     for section in ("counters", "analog", "sampled", "edges", "csv"):
         if section in data and not isinstance(data[section], dict):
             raise SourceError(f"mapping {path}: {section} = {data[section]!r} is a {type(data[section]).__name__}; "
-                              f"[{section}] must be a table (docs/importing.md)")
+                              f"[{section}] must be a table; see docs/importing.md")
     unknown = sorted(set(data) - {"counters", "analog", "sampled", "edges", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
@@ -303,7 +303,7 @@ def load_map(path: str | Path) -> ImportMap:
         _check_kind(f"edges.{name}", name, t)
         _check_wheel(f"edges.{name}", t)
         if "falling" in t and not isinstance(t["falling"], bool):
-            raise SourceError(f"mapping: edges.{name}.falling = {t['falling']!r}; it must be true or false")
+            raise SourceError(f"mapping: edges.{name}.falling = {t['falling']!r}; set it to true or false")
         if "column" not in t:
             raise SourceError(f"mapping: edges.{name} needs column (the 0/1 level column of the edge list)")
         m.edges[name] = t
@@ -366,7 +366,7 @@ def cam_metadata(name: str, table: dict, falling: bool) -> dict:
 def _number(where, t, key, lo=-math.inf, hi=math.inf, what="a number"):
     v = t[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo < v < hi):
-        raise SourceError(f"mapping: {where}.{key} = {v!r}; it must be {what}")
+        raise SourceError(f"mapping: {where}.{key} = {v!r}; it must be {what}; correct it in the mapping")
     return float(v)
 
 
@@ -528,7 +528,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
                               "wf_increment property on the channels")
         if len({c.shape[0] for c in cols}) != 1:
             raise SourceError(f"{origin}: analog channels differ in length "
-                              f"({', '.join(str(c.shape[0]) for c in cols)} samples)")
+                              f"({', '.join(str(c.shape[0]) for c in cols)} samples); export the channels over the "
+                              "same time")
         codes = np.ascontiguousarray(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
         per = max(1, int(round(block_s * fs)))
         for a in range(0, codes.shape[0], per):
@@ -829,7 +830,7 @@ def _scalings(where: str, table: dict, props: dict) -> dict:
             except ValueError:
                 pass
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-            raise SourceError(f"{where}.{k} = {v!r}{origin}; it must be a finite number")
+            raise SourceError(f"{where}.{k} = {v!r}{origin}; set a finite number")
         if k in ("volts_per_code", "unit_per_volt") and v == 0:
             raise SourceError(f"{where}.{k} = 0{origin}; a gain of 0 records no signal: give the sensor's gain")
         sc[k] = float(v)

@@ -227,7 +227,7 @@ class NidaqmxSource(Source):
             from nidaqmx.system import System
             _ = System.local().driver_version  # probe: raises where the NI driver is absent
         except ImportError as exc:
-            raise SourceError("the NI-DAQmx source needs the nidaqmx package: "
+            raise SourceError("the NI-DAQmx source needs the nidaqmx package; install it with "
                               "pip install 'crankpress[nidaqmx]' (and NI-DAQmx from ni.com)") from exc
         except Exception as exc:
             raise SourceError(f"the NI-DAQmx driver is not available ({exc}); install NI-DAQmx "

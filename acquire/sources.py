@@ -328,4 +328,4 @@ def source_for_file(path: str | Path) -> type[Source]:
         return by_suffix[suffix]
     known = ", ".join(f"{s} ({cls.name})" for s, cls in sorted(by_suffix.items()))
     raise SourceError(f"{path}: no source imports {suffix or 'files without a suffix'!r}; "
-                      f"known suffixes: {known}")
+                      f"give a file of one of the known suffixes: {known}")

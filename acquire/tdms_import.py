@@ -120,7 +120,8 @@ class TdmsSource(MappedFileSource):
         try:
             self._file = nptdms.TdmsFile.read(str(self.path), raw_timestamps=True)
         except Exception as exc:
-            raise SourceError(f"{self.path}: cannot be read as TDMS: {exc}") from exc
+            raise SourceError(f"{self.path}: cannot be read as TDMS: {exc}; check that the file is complete (save "
+                              "it again from the acquisition software)") from exc
         groups = self._file.groups()
         if not groups or not any(len(ch) for g in groups for ch in g.channels()):
             raise SourceError(f"{self.path}: the TDMS file holds no data (no channel with values)")
@@ -142,7 +143,8 @@ class TdmsSource(MappedFileSource):
         scaled = plan["stored"] == "scaled float64"
         values = np.asarray(ch.read_data(scaled=scaled))
         if values.size == 0:
-            raise SourceError(f"{self.path}: mapped channel {g_name!r}/{c_name!r} ({where}) is empty")
+            raise SourceError(f"{self.path}: mapped channel {g_name!r}/{c_name!r} ({where}) is empty; map a channel "
+                              "that holds samples")
         if scaled:
             values = values.astype(np.float64, copy=False)
             props.update(volts_per_code=1.0, volts_offset=0.0)

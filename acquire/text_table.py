@@ -152,8 +152,8 @@ class TextTable:
         try:
             return self.columns.index(name)
         except ValueError:
-            raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; its columns: "
-                              f"{', '.join(repr(c) for c in self.columns)}") from None
+            raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; name one of its "
+                              f"columns: {', '.join(repr(c) for c in self.columns)}") from None
 
     def chunks(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> Iterator[tuple[int, dict]]:
         """Yield ``(first line number, {name: float64 array})`` per block of whole lines
@@ -314,6 +314,7 @@ class TextTable:
                     row.append(parse_number(cell))
                 except ValueError:
                     raise SourceError(f"{self.path}: line {first + k}, column {self.columns[c]!r}: {fields[c]!r} "
-                                      "is not a number") from None
+                                      "is not a number; correct it, or see docs/importing.md for the number "
+                                      "format") from None
             rows.append(row)
         return np.array(rows, dtype=np.float64).reshape(len(rows), len(cols))

@@ -139,7 +139,7 @@ def _check_geometry(where: str, bore_mm: float, stroke_mm: float, conrod_mm: flo
     if problem is not None:
         quantity, why = problem
         key = quantity if quantity == "compression_ratio" else quantity + suffix
-        raise EngineFileError(f"{where}: {key}: {why}")
+        raise EngineFileError(f"{where}: {key}: {why}; correct the value")
 
 
 def _table(where: str, data: Any, allowed: Sequence[str]) -> dict:
@@ -147,7 +147,7 @@ def _table(where: str, data: Any, allowed: Sequence[str]) -> dict:
         raise EngineFileError(f"{where} must be a table")
     unknown = sorted(set(data) - set(allowed))
     if unknown:
-        raise EngineFileError(f"{where}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(allowed)}")
+        raise EngineFileError(f"{where}: unknown key(s) {', '.join(unknown)}; use one of: {', '.join(allowed)}")
     return data
 
 
@@ -507,7 +507,8 @@ def load_engine(path: str | Path) -> EngineDescription:
     try:
         data = loads_toml(text)
     except tomllib.TOMLDecodeError as exc:
-        raise EngineFileError(f"engine description {path}: not valid TOML: {exc}") from None
+        raise EngineFileError(f"engine description {path}: not valid TOML: {exc}; fix the TOML, or start from "
+                              "`crankpress engine-config -o FILE`") from None
     return EngineDescription.from_tables(data, str(path))
 
 

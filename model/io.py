@@ -160,12 +160,13 @@ def read_document(path: PathLike) -> dict[str, Any]:
     try:
         doc = loads_json(json_path.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise ModelFileError(f"{json_path}: cannot read model file ({exc.strerror or exc})") from exc
+        raise ModelFileError(f"{json_path}: cannot read model file ({exc.strerror or exc}); check the path (train "
+                             "writes MODEL.json beside MODEL.npz)") from exc
     except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
-        raise ModelFileError(f"{json_path}: not JSON ({exc}), expected a crankpress model file") from exc
+        raise ModelFileError(f"{json_path}: not JSON ({exc}); give the .json a `crankpress train` wrote") from exc
     if not isinstance(doc, dict):
-        raise ModelFileError(f"{json_path}: a JSON {type(doc).__name__}, expected a crankpress model file "
-                             "(a JSON object)")
+        raise ModelFileError(f"{json_path}: a JSON {type(doc).__name__}, not a crankpress model file (a JSON "
+                             "object); give the .json a `crankpress train` wrote")
     if "weights_file" in doc:
         name = doc["weights_file"]
         if not isinstance(name, str) or not name or Path(name).name != name:

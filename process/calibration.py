@@ -90,7 +90,8 @@ def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> 
     if not isinstance(d, dict):
         raise CalibrationError(f"{origin}: a JSON {type(d).__name__}, expected a crankpress {what} (a JSON object)")
     if d.get("kind") != kind:
-        raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r})")
+        raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r}); give the .json "
+                               "`crankpress calibrate` wrote")
     got = d.get("version", 0)
     if not isinstance(got, int) or isinstance(got, bool) or got < 0:
         raise CalibrationError(f"{origin}: version is {got!r}; expected a whole number (this crankpress writes "
@@ -108,7 +109,8 @@ def read_text(path: str | Path) -> str:
     except OSError as exc:
         raise CalibrationError(f"{path}: not readable ({exc.strerror or exc})") from exc
     except UnicodeDecodeError:
-        raise CalibrationError(f"{path}: not text (binary or damaged), expected a calibration .json") from None
+        raise CalibrationError(f"{path}: not text (binary or damaged); give a calibration .json from "
+                               "`crankpress calibrate`") from None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,7 +210,7 @@ def check_marks(marks: np.ndarray, ppr: int | None, origin: str) -> None:
         raise CalibrationError(f"{origin}: mark_deg holds {int(np.sum(~np.isfinite(marks)))} non-finite values")
     if np.any(np.diff(marks) <= 0) or not -180 / n < marks[0] < 360 / n * 2 or marks[-1] >= 360:
         raise CalibrationError(f"{origin}: mark angles are not increasing within one revolution "
-                               "(from about 0 to below 360 deg)")
+                               "(from about 0 to below 360 deg); calibrate again with `crankpress calibrate`")
     pitch = 360.0 / n
     err = np.abs(marks - np.arange(n) * pitch)
     if err.max() > MAX_MARK_ERROR_PITCH * pitch:
@@ -243,7 +245,8 @@ def collect_revolutions(blocks: Iterable[CounterBlock], ppr: int = 360,
         if len(revs):
             outs.append(revs)
     if timebase is None:
-        raise CalibrationError("no encoder counter blocks in the recording")
+        raise CalibrationError("no encoder counter blocks in the recording; give a raw encoder recording of a "
+                               "coast-down (`crankpress record --coast-down`)")
     return np.concatenate(rev_ticks) if rev_ticks else np.zeros(0, np.int64), outs, timebase
 
 

@@ -162,7 +162,8 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         elif isinstance(b, B.CycleMetrics):
             metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
     if not merged:
-        raise ValueError("no processed cycles (no /derived/merged messages): was the recording processed?")
+        raise ValueError("no processed cycles (no /derived/merged messages); process the recording first "
+                         "(`crankpress process`)")
     src = (metadata or {}).get("source")
     if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
         raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
@@ -254,4 +255,4 @@ def load_cycles(path: str | Path) -> CycleSet:
     except NoKinematicsError as exc:
         raise NoKinematicsError(f"{path}: {exc}") from None
     except ValueError as exc:
-        raise ValueError(f"{path}: {exc}; expected a processed recording (from `crankpress process`)") from None
+        raise ValueError(f"{path}: {exc} (expected a processed recording, from `crankpress process`)") from None

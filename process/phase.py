@@ -58,6 +58,8 @@ def detect_phase(state: CyclesState) -> float | None:
             raise FiringTdcError(
                 f"cannot tell the firing TDC: mean firing - gas-exchange pressure contrast "
                 f"{contrast:.3f} bar per cylinder (per channel: "
-                f"{', '.join(f'{d:.2f}' for d in diffs)}) is below {cfg.min_contrast_bar} bar")
+                f"{', '.join(f'{d:.2f}' for d in diffs)}) is below {cfg.min_contrast_bar} bar; check the pressure "
+                f"channels, or record a cam signal ([edges.cam] or [sampled.cam], docs/importing.md)")
         return 0.0 if contrast > 0 else 360.0
-    raise FiringTdcError("no hole-free 720 deg stretch in the first cycles to find the firing TDC")
+    raise FiringTdcError("no hole-free 720 deg stretch in the first cycles to find the firing TDC; record "
+                         "a cam signal ([edges.cam] or [sampled.cam], docs/importing.md)")

@@ -254,7 +254,7 @@ class SimConfig:
         tdcs = self.engine.firing_tdc_deg
         if len(tdcs) != n or not all(isinstance(v, (int, float)) and 0.0 <= v < 720.0 for v in tdcs):
             raise SimConfigError(f"engine.firing_tdc_deg = {list(tdcs)}: need n_cylinders = {n} angles "
-                                 "in [0, 720) deg, one per cylinder")
+                                 "in [0, 720) deg; give one per cylinder")
         try:
             self.engine.geometry()
         except ValueError as exc:  # the slider-crank's own checks (con-rod longer than the crank radius ...)
@@ -329,7 +329,7 @@ class SimConfig:
             for key, value in values.items():
                 if key not in fields:
                     raise SimConfigError(
-                        f"{origin}: unknown key '{sec_name}.{key}'; known keys of "
+                        f"{origin}: unknown key '{sec_name}.{key}'; use one of the keys of "
                         f"[{sec_name}]: {', '.join(fields)}")
                 kwargs[key] = _coerce(sec_name, key, value, fields[key].default)
             sections[sec_name] = sec_cls(**kwargs)
@@ -464,18 +464,19 @@ def _check_value(section: str, key: str, value: Any) -> None:
         return
     where = f"{section}.{key}"
     if not math.isfinite(value):
-        raise SimConfigError(f"{where} = {value}: must be a finite number")
+        raise SimConfigError(f"{where} = {value}: must be a finite number; set a finite value")
     if where in _BOUNDS:
         lo, hi, why = _BOUNDS[where]
         if not lo <= value <= hi:
-            raise SimConfigError(f"{where} = {value:g} is outside the plausible range {lo:g} .. {hi:g} ({why})")
+            raise SimConfigError(f"{where} = {value:g} is outside the plausible range {lo:g} .. {hi:g} ({why}); "
+                                 "set a value in that range")
 
 
 def _coerce(section, key, value, default):
     where = f"{section}.{key}"
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise SimConfigError(f"{where} must be true or false")
+            raise SimConfigError(f"{where} must be true or false; set one of them")
         return value
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):

@@ -650,4 +650,5 @@ def _read_config(path: Path) -> SimConfig:
     except SimConfigError as exc:  # names the file and the key already
         raise SourceError(str(exc)) from exc
     except (OSError, ValueError) as exc:  # TOMLDecodeError and UnicodeDecodeError are ValueErrors
-        raise SourceError(f"{path}: cannot read the simulator configuration: {exc}") from exc
+        raise SourceError(f"{path}: cannot read the simulator configuration: {exc}; fix the file, or write a "
+                          "new one with `crankpress sim-config -o FILE`") from exc

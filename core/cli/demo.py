@@ -79,8 +79,8 @@ def _point(text: str) -> tuple[float, float]:
         rpm_text, nm_text = text.split("/")
         return float(number(float, above=0)(rpm_text)), float(number(float)(nm_text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"test points are RPM/NM, a speed > 0 rpm and a finite load in N m, "
-                                         f"e.g. 1000/10; got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: must be RPM/NM, a speed > 0 rpm and a finite load in N m, "
+                                         "e.g. 1000/10") from None
 
 
 def add_demo(sub: argparse._SubParsersAction) -> None:

@@ -164,7 +164,7 @@ def _holdout_index(args: argparse.Namespace, files: Sequence[Path]) -> int | Non
         return None
     if len(files) < 3:
         raise ValueError(f"--holdout-point {args.holdout_point}: needs three or more recordings (at least two to "
-                         f"train on), got {len(files)}")
+                         f"train on), got {len(files)}; give more recordings, or leave --holdout-point out")
     same = [i for i, f in enumerate(files) if f.resolve() == args.holdout_point.resolve()]
     if not same:
         raise ValueError(f"--holdout-point {args.holdout_point}: not one of the recordings given "
@@ -492,7 +492,7 @@ def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
     if len(files) == 1 and not output.is_dir():
         return [output]
     if output.exists() and not output.is_dir():
-        raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder")
+        raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder; give a folder name")
     outs = [output / f"{f.stem}{PREDICT_SUFFIX}.mcap" for f in files]
     if len(set(outs)) != len(outs):
         raise ValueError(f"-o {output}: two recordings share a file name ({', '.join(map(str, files))}); predict "

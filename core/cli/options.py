@@ -162,20 +162,20 @@ def input_problem(path: Path, expects: str) -> str | None:
 
     kind = not_regular(path)
     if kind is not None:
-        return f"is {kind}, not a regular file; expected {expects} (copy it to a file first)"
+        return f"is {kind}, not a regular file; copy it to a file first (expected {expects})"
     if path.is_dir():
-        return f"is a directory, expected {expects}"
+        return f"is a directory; give {expects}"
     if not path.exists() and any(c in str(path) for c in GLOB_CHARS):
-        return f"no file matches this pattern, expected {expects}"
+        return f"no file matches this pattern; check it (expected {expects})"
     if not path.exists():
-        return f"no such file, expected {expects}"
+        return f"no such file; check the path (expected {expects})"
     try:
         with open(path, "rb") as f:
             empty = not f.read(1)
     except OSError as exc:
-        return f"cannot be read ({exc.strerror}), expected {expects}"
+        return f"cannot be read ({exc.strerror}); check its permissions (expected {expects})"
     if empty:
-        return f"is empty (0 bytes), expected {expects}"
+        return f"is empty (0 bytes); give {expects}"
     return None
 
 

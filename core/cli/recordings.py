@@ -99,7 +99,8 @@ def run_info(args: argparse.Namespace) -> int:
                 }, indent=2))
             else:
                 _print_damage(res)
-            raise RecordingError(res.summary_line())
+            raise RecordingError(f"{res.summary_line()}; recover it with "
+                                 f"`crankpress recover {args.file} -o FIXED.mcap`")
         verified = len(res.chunks)
     rec = open_recording(args.file)
     topics = rec.topics()

@@ -245,7 +245,7 @@ class RecordingInfo:
         """
         if self.kind is None:
             raise ValueError(f"{self.name}: no raw encoder topics (/raw/encoder/...) nor tooth topics "
-                             "(/raw/teeth/...); is it a raw recording?")
+                             "(/raw/teeth/...); give a raw recording (from `crankpress record` or `crankpress import`)")
         return self.kind.chain
 
     @property

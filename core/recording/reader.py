@@ -300,7 +300,8 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
         head = f.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC:
             raise RecordingError(
-                f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)"
+                f"{path}: not an MCAP file (it does not start with the MCAP magic bytes); give a .mcap recording "
+                "(crankpress import brings other formats in)"
             )
         f.seek(0, 2)
         size = f.tell()
@@ -323,7 +324,8 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
                         if "json" not in record.metadata:
                             raise RecordingError(
                                 f"{path}: metadata record {record.name!r} has no 'json' entry "
-                                f"(keys {sorted(record.metadata)}); a crankpress section holds its JSON there"
+                                f"(keys {sorted(record.metadata)}); write the section's JSON under 'json', "
+                                "as crankpress does"
                             )
                         try:
                             metadata[section] = loads_json(record.metadata["json"])
@@ -398,5 +400,6 @@ def _final_sections(path: Path, known: dict[str, Any]) -> dict[str, Any]:
                     raise ValueError(f"the metadata index points at a {type(record).__name__} record")
                 found[section] = loads_json(record.metadata["json"])
     except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
-        raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc})") from exc
+        raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc}); recover the file with "
+                             f"`crankpress recover {path} -o FIXED.mcap`") from exc
     return found

@@ -387,7 +387,8 @@ def _open(path: Path) -> mmap.mmap:
             head = f.read(len(MCAP_MAGIC))
             if head != MCAP_MAGIC:
                 what = "it is empty" if not head else "it does not start with the MCAP magic bytes"
-                raise RecordingError(f"{path}: not an MCAP file ({what})")
+                raise RecordingError(f"{path}: not an MCAP file ({what}); give a .mcap recording (crankpress import "
+                                     "brings other formats in)")
             return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from exc

@@ -387,7 +387,8 @@ def test_nidaqmx_without_the_driver_is_one_clear_error(tmp_path, monkeypatch):
 
 def test_import_and_record_route_through_the_registry(tmp_path, capsys):
     assert source_for_file("RUN.BLF").name == "can-log" and source_for_file("a.tdms").name == "tdms"
-    with pytest.raises(SourceError, match=r"x\.xyz: no source imports '\.xyz'; known suffixes: "
+    with pytest.raises(SourceError, match=r"x\.xyz: no source imports '\.xyz'; give a file of one of the "
+                                          r"known suffixes: "
                                           r"\.asc \(can-log\), \.blf \(can-log\), \.csv \(csv\)"):
         source_for_file(tmp_path / "x.xyz")
     assert main(["import", str(tmp_path / "x.xyz"), "-o", str(tmp_path / "o.mcap")]) == 2

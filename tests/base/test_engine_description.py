@@ -69,7 +69,7 @@ def test_firing_order_gives_the_firing_tdcs():
 
 @pytest.mark.parametrize("tables, names", [
     ({"engin": {}}, ["engin", "valid: engine, encoder"]),
-    ({"engine": {"bore": 79.0}}, ["[engine]", "bore", "valid:", "bore_mm"]),
+    ({"engine": {"bore": 79.0}}, ["[engine]", "bore", "use one of:", "bore_mm"]),
     ({"engine": {"bore_mm": -79.0}}, ["[engine]", "bore_mm", "(0.0, inf)"]),
     ({"engine": {"bore_mm": "79"}}, ["[engine]", "bore_mm", "a number"]),
     ({"engine": {"compression_ratio": 1.0}}, ["compression_ratio", "(1.0, inf)"]),
@@ -86,7 +86,7 @@ def test_firing_order_gives_the_firing_tdcs():
     ({"engine": {"cylinder_tdc_offset_deg": [0.0, 0.1]}}, ["cylinder_tdc_offset_deg", "one per cylinder"]),
     ({"engine": {"crankcase_pressure_bar": 0.0}}, ["crankcase_pressure_bar"]),
     ({"encoder": {"ppr": 360, "teeth": 60}}, ["[encoder]", "not both"]),
-    ({"encoder": {"pulses": 360}}, ["[encoder]", "pulses", "valid: ppr, teeth, missing"]),
+    ({"encoder": {"pulses": 360}}, ["[encoder]", "pulses", "use one of: ppr, teeth, missing"]),
     ({"encoder": {"teeth": 60, "missing": 59}}, ["[encoder]", "missing"]),
     ({"pegging": {"method": "magic"}}, ["[pegging]", "magic", "auto, manifold, polytropic, fixed"]),
     ({"pegging": {"method": "fixed"}}, ["[pegging]", "intake_bdc_bar"]),

@@ -145,7 +145,7 @@ def test_debug_shows_the_traceback(tmp_path):
     cmd = [sys.executable, "-m", "crankpress"]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     plain = subprocess.run([*cmd, "info", str(d)], capture_output=True, text=True, env=env)
-    assert plain.returncode == 2 and plain.stderr.strip() == f"error: {d}: is a directory, expected a .mcap recording"
+    assert plain.returncode == 2 and plain.stderr.strip() == f"error: {d}: is a directory; give a .mcap recording"
     debug = subprocess.run([*cmd, "--debug", "info", str(d)], capture_output=True, text=True, env=env)
     assert debug.returncode == 2 and "Traceback" in debug.stderr
     assert debug.stderr.strip().splitlines()[-1].startswith("error: ")
@@ -188,7 +188,7 @@ def test_metadata_without_json_is_named(tmp_path, capsys):
     assert main(["info", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.strip() == (f"error: {path}: metadata record 'crankpress.engine' has no 'json' entry (keys ['text']); "
-                           "a crankpress section holds its JSON there"), err
+                           "write the section's JSON under 'json', as crankpress does"), err
 
 
 def test_evaluate_without_the_baselines_file(files, tmp_path, capsys):

@@ -322,7 +322,7 @@ def test_an_encoder_table_on_a_tooth_recording_is_refused_naming_the_tooth_calib
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert f"--encoder {d / 'enc.json'}: {d / 'fired.mcap'} is a tooth-wheel recording" in err
-    assert "it takes --tooth-calibration" in err and not out.exists()
+    assert "pass --tooth-calibration instead" in err and not out.exists()
 
 
 def test_a_tooth_calibration_on_an_encoder_recording_is_refused(tooth_runs, tmp_path, capsys):
@@ -337,5 +337,5 @@ def test_a_tooth_calibration_on_an_encoder_recording_is_refused(tooth_runs, tmp_
     out = tmp_path / "r_p.mcap"
     assert main(["process", str(tmp_path / "r.mcap"), "--tooth-calibration", str(teeth), "-o", str(out), "-q"]) == 2
     err = capsys.readouterr().err
-    assert f"--tooth-calibration {teeth}: " in err and "is an encoder recording" in err and "it takes --encoder" in err
+    assert f"--tooth-calibration {teeth}: " in err and "is an encoder recording" in err and "pass --encoder" in err
     assert not out.exists()

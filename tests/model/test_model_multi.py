@@ -212,7 +212,7 @@ def test_one_recording_is_todays_protocol_and_old_models_still_load(points, caps
 def test_bad_multi_arguments_are_named(points, capsys):
     d = points
     assert main(["train", str(d / "nothing*_p.mcap"), "-o", str(d / "x"), "-q"]) == 2
-    assert "nothing*_p.mcap: no file matches this pattern, expected a processed .mcap recording" in \
+    assert "nothing*_p.mcap: no file matches this pattern; check it (expected a processed .mcap recording)" in \
         capsys.readouterr().err
     assert main(["train", str(d / "t0_p.mcap"), str(d / "t1_p.mcap"), "--holdout-point", str(d / "t1_p.mcap"),
                  "-o", str(d / "x"), "-q"]) == 2
