@@ -3,6 +3,7 @@
 import os
 
 import pytest
+from helpers.cli import errors_say_what_to_do  # noqa: F401  (autouse: every error of a command says what to do)
 
 
 @pytest.fixture(autouse=True, scope="session")
