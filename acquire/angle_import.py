@@ -117,7 +117,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
     unknown = sorted(set(data) - {"angle", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)} beside [angle]; "
-                          f"known: angle, csv, {', '.join(ENGINE_SECTIONS)}")
+                          f"use one of: angle, csv, {', '.join(ENGINE_SECTIONS)}")
     if "angle" not in data:
         raise SourceError(f"mapping {path}: no [angle] table (the angle column of an angle-domain export)")
     angle = dict(check_keys("angle", data["angle"], _ANGLE_KEYS))
@@ -128,7 +128,7 @@ def load_angle_map(path: str | Path) -> AngleMap:
         raise SourceError("mapping: [angle] needs column = \"...\" (the crank-angle column)")
     for key in ("cycle_column", "speed_column", "sheet"):
         if key in angle and not isinstance(angle[key], str):
-            raise SourceError(f"mapping: [angle] {key} = {angle[key]!r} must be a string (in quotes)")
+            raise SourceError(f"mapping: [angle] {key} = {angle[key]!r} must be a string; put it in quotes")
     unit = angle.get("unit", "deg")
     if unit not in ANGLE_UNITS:
         raise SourceError(f"mapping: angle.unit = {unit!r}; use one of {', '.join(ANGLE_UNITS)}")

@@ -175,8 +175,8 @@ def read_can_log(path: str | Path) -> Iterator[can.Message]:
                                           f"({type(exc).__name__}: {exc}), after {n} frames; correct or delete "
                                           "the line") from exc
                     raise SourceError(f"{path}: damaged CAN log at byte {_tell(reader.file)}, after {n} frames: "
-                                      f"{type(exc).__name__}: {exc}; the frames before the damage can be imported "
-                                      "from a copy cut there") from exc
+                                      f"{type(exc).__name__}: {exc}; import the frames before the damage from a copy "
+                                      "cut there") from exc
                 n += 1
                 yield msg
             if text and problems.messages:  # a warning about the last line

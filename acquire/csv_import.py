@@ -121,7 +121,7 @@ class CsvSource(MappedFileSource):
         self.time_column = c.get("time_column")
         for where, t in self.map.entries():
             if "column" not in t:
-                raise SourceError(f"mapping: [{where}] needs column for a text/CSV file")
+                raise SourceError(f"mapping: [{where}] needs column for a text/CSV file; add column = \"...\"")
             if not t.get("file"):
                 self.table.index(t["column"], where)
         if self.time_column is not None:

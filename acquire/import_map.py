@@ -225,7 +225,7 @@ def check_keys(where: str, table: object, allowed: set) -> dict:
     for key in ("group", "channel", "column", "file", "unit", "sensor", "kind"):
         if key in table and not isinstance(table[key], str):
             raise SourceError(f"mapping: [{where}] {key} = {table[key]!r} must be a string "
-                              f"(e.g. {key} = \"...\" in quotes)")
+                              f"; put it in quotes ({key} = \"...\")")
     return table
 
 
@@ -258,7 +258,7 @@ def load_map(path: str | Path) -> ImportMap:
     unknown = sorted(set(data) - {"counters", "analog", "sampled", "edges", "csv", *ENGINE_SECTIONS})
     if unknown:
         raise SourceError(f"mapping {path}: unknown section(s) {', '.join(unknown)}; "
-                          f"known: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
+                          f"use one of: counters, analog, sampled, edges, csv, {', '.join(ENGINE_SECTIONS)}")
     m = ImportMap(text=text, csv=data.get("csv", {}), path=Path(path))
     check_keys("csv", m.csv, CSV_KEYS)
     m.engine = mapping_engine(data, path)
@@ -308,7 +308,8 @@ def load_map(path: str | Path) -> ImportMap:
             raise SourceError(f"mapping: edges.{name} needs column (the 0/1 level column of the edge list)")
         m.edges[name] = t
     if not (m.counters or m.analog_channels or m.sampled or m.edges):
-        raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels, sampled or edges)")
+        raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels, sampled or edges); add "
+                          "the sections of the file's channels (docs/importing.md)")
     return m
 
 

@@ -130,7 +130,7 @@ class TdmsSource(MappedFileSource):
     def _read(self, where, table):
         g_name, c_name = table.get("group"), table.get("channel")
         if g_name is None or c_name is None:
-            raise SourceError(f"mapping: [{where}] needs group and channel for a TDMS file")
+            raise SourceError(f"mapping: [{where}] needs group and channel for a TDMS file; add both")
         try:
             ch = self._file[g_name][c_name]
         except KeyError:

@@ -117,7 +117,7 @@ class TextTable:
             n = len(self._split(head[0]))
             if n != len(self.columns):
                 raise SourceError(f"{self.path}: line {skip_rows + 1} has {n} fields, but csv.columns names "
-                                  f"{len(self.columns)}")
+                                  f"{len(self.columns)}; name one column per field")
         if len(set(self.columns)) != len(self.columns):
             dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
             raise SourceError(f"{self.path}: column name(s) {', '.join(map(repr, dup))} appear more than once")
@@ -275,7 +275,7 @@ class TextTable:
         """
         n_fields = len(self.columns)
         declared = "the header row" if self.header_lines > self.skip_rows else "csv.columns"
-        hint = ""
+        hint = "; correct or delete that line"
         if n == n_fields + 1 and self.delimiter is not None and self._split(line)[-1] == "":
             hint = (f"; if every data row ends with a delimiter the header lacks, name the empty last field: "
                     f"[csv] columns = [..., \"\"] with skip_rows = {self.header_lines}")

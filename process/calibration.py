@@ -86,9 +86,11 @@ def table_fields(text: str, kind: str, version: int, what: str, origin: str) -> 
     try:
         d = loads_json(text)
     except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{origin}: not JSON ({exc}), expected a crankpress {what}") from exc
+        raise CalibrationError(f"{origin}: not JSON ({exc}); give the {what} .json `crankpress calibrate` "
+                               "wrote") from exc
     if not isinstance(d, dict):
-        raise CalibrationError(f"{origin}: a JSON {type(d).__name__}, expected a crankpress {what} (a JSON object)")
+        raise CalibrationError(f"{origin}: a JSON {type(d).__name__}, not a crankpress {what} (a JSON object); "
+                               f"give the .json `crankpress calibrate` wrote")
     if d.get("kind") != kind:
         raise CalibrationError(f"{origin}: not a crankpress {what} (kind {d.get('kind')!r}); give the .json "
                                "`crankpress calibrate` wrote")
@@ -190,7 +192,8 @@ class EncoderCalibration(LearnedTable):
         try:
             d["mark_deg"] = marks = np.asarray(d["mark_deg"], dtype=np.float64)
         except (KeyError, TypeError, ValueError) as exc:
-            raise CalibrationError(f"{path}: mark_deg must be a list of numbers (deg) ({exc!r})") from None
+            raise CalibrationError(f"{path}: mark_deg must be a list of numbers (deg) ({exc!r}); calibrate again "
+                               "with `crankpress calibrate`") from None
         check_marks(marks, ppr, str(path))
         try:
             return cls(**d)
@@ -207,7 +210,8 @@ def check_marks(marks: np.ndarray, ppr: int | None, origin: str) -> None:
         raise CalibrationError(f"{origin}: {n} marks, but the recording's encoder has {ppr} per revolution; "
                                "use the table calibrated for this encoder")
     if not np.all(np.isfinite(marks)):
-        raise CalibrationError(f"{origin}: mark_deg holds {int(np.sum(~np.isfinite(marks)))} non-finite values")
+        raise CalibrationError(f"{origin}: mark_deg holds {int(np.sum(~np.isfinite(marks)))} non-finite values; "
+                               "calibrate again with `crankpress calibrate`")
     if np.any(np.diff(marks) <= 0) or not -180 / n < marks[0] < 360 / n * 2 or marks[-1] >= 360:
         raise CalibrationError(f"{origin}: mark angles are not increasing within one revolution "
                                "(from about 0 to below 360 deg); calibrate again with `crankpress calibrate`")

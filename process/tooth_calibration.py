@@ -143,7 +143,8 @@ class ToothCalibration(LearnedTable):
         if tooth.shape != (n,):
             raise CalibrationError(f"{origin}: {tooth.size} tooth angles; a {wheel_name} wheel has {n}")
         if not np.all(np.isfinite(tooth)):
-            raise CalibrationError(f"{origin}: tooth_deg holds {int(np.sum(~np.isfinite(tooth)))} non-finite values")
+            raise CalibrationError(f"{origin}: tooth_deg holds {int(np.sum(~np.isfinite(tooth)))} non-finite "
+                               "values; calibrate again with `crankpress calibrate`")
         if np.any(np.diff(tooth) <= 0) or abs(tooth[0]) > pitch / 2 or tooth[-1] >= 360.0 - pitch:
             raise CalibrationError(f"{origin}: need {n} increasing tooth angles within one revolution")
         err = np.abs(tooth - nominal)
