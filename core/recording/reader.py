@@ -339,12 +339,14 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
         except _DAMAGE as exc:
             if root is None:
                 raise IncompleteRecordingError(
-                    f"{path}: cut off or damaged near byte {f.tell()} before any data ({exc})"
+                    f"{path}: cut off or damaged near byte {f.tell()} before any data ({exc}); record or "
+                    "import it again"
                 ) from exc
     if root is None:
         raise RecordingError(
             f"{path}: an MCAP file, but not a crankpress recording (profile {profile!r}, "
-            f"no '{ROOT_METADATA}' metadata record)"
+            f"no '{ROOT_METADATA}' metadata record); give a recording crankpress wrote (`crankpress record` "
+            "or `crankpress import`)"
         )
     return metadata, root, complete, profile
 

@@ -211,7 +211,7 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
     p = tmp_path / "names.csv"
     p.write_text("Time [s],P [V]\n" + rows)
     with pytest.raises(SourceError, match=r"mapped column 'Pressure \[V\]' \(analog.channels.p_cyl1\) is not in the "
-                                          r"file; its columns: 'Time \[s\]', 'P \[V\]'"):
+                                          r"file; name one of its columns: 'Time \[s\]', 'P \[V\]'"):
         CsvSource(p, m)
     m.write_text('[csv]\ntime_column = "Time [s]"\n[analog.channels.p_cyl1]\ncolumn = "P [V]"\nquantise_step = 1e-5\n')
     with pytest.raises(SourceError, match=r"analog.channels.p_cyl1: quantise_step = 1e-05 gives codes from -99999 to "

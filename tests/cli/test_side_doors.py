@@ -207,9 +207,9 @@ def test_a_fifo_as_input_is_refused_without_hanging(tmp_path, command):
     args = [command[0], str(fifo), *command[1:]] + (["-o", str(tmp_path / "out.mcap")] if command[0] != "info" else [])
     res = subprocess.run([sys.executable, "-m", "crankpress", *args], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2, res.stderr
-    assert res.stderr.strip() == (f"error: {fifo}: is a FIFO (named pipe), not a regular file; expected a "
-                                  f"{'raw ' if command[0] == 'process' else ''}.mcap recording (copy it to a file "
-                                  "first)"), res.stderr
+    assert res.stderr.strip() == (f"error: {fifo}: is a FIFO (named pipe), not a regular file; copy it to a file "
+                                  f"first (expected a {'raw ' if command[0] == 'process' else ''}.mcap "
+                                  "recording)"), res.stderr
 
 
 # ---- paths a mapping names -------------------------------------------------------------------
