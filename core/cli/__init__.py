@@ -37,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
+    from .plot import COMMANDS as PLOT
     from .process import COMMANDS as PROCESS
     from .record import add_import, add_record, add_sim_config
     from .recordings import add_info, add_recover
@@ -54,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ:
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)

@@ -1,0 +1,450 @@
+"""``crankpress plot``: a figure of a recording or a calibration table as a PNG or SVG file.
+
+The file is read here through the project's readers (:func:`~crankpress.recording.reader.open_recording`,
+:class:`~crankpress.recording.info.RecordingInfo`, :func:`~crankpress.process.dataset.load_cycles`,
+the calibration tables' ``load``) and its arrays are handed to :mod:`crankpress.viz.plot`, the only
+module that imports matplotlib. What a file can give depends on its kind (:data:`WHATS`): a raw
+recording its speed from the encoder edges, a processed one its pressures, speed, p-V diagram and
+per-cycle figures, a predicted one (``crankpress predict``) its reconstruction, a calibration table
+its mark errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .options import NON_NEGATIVE_INT, POSITIVE_INT, add_command, add_input, add_output, add_overwrite
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from ..process.dataset import CycleSet
+    from ..recording.reader import Recording
+
+#: What each kind of file can be plotted as; the first is the default.
+WHATS = {
+    "raw": ("speed",),
+    "processed": ("pressure", "speed", "pv", "cycles"),
+    "predicted": ("reconstruction", "pressure", "cycles"),
+    "calibration": ("calibration",),
+}
+#: Every --what, with what it shows (the --help).
+WHAT_HELP = {
+    "calibration": "mark (or tooth) errors, true angle minus nominal, against the mark index (calibration table)",
+    "speed": "crank speed (rpm): against time from the encoder edges (raw) or against crank angle over the "
+             "shown cycles (processed)",
+    "pressure": "cylinder pressures (bar) against crank angle over the shown cycles (processed; predicted: "
+                "the measured and reconstructed merged trace)",
+    "pv": "p-V diagram (log-log) of one cylinder over the shown cycle, volumes from the recording's engine "
+          "(processed)",
+    "cycles": "Pmax, its angle and net IMEP per cylinder against the cycle number (processed; predicted: "
+              "the reconstruction's)",
+    "reconstruction": "reconstructed against measured merged pressure over the shown cycle, and the Pmax "
+                      "error of every cycle (predicted)",
+}
+#: Revolutions of a raw recording whose speed is shown mark by mark (a firing pulse is a few tens of marks).
+RAW_DETAIL_REVOLUTIONS = 4
+#: Topics of a predicted recording (``crankpress predict``).
+PREDICTED_MERGED_TOPIC = "/model/merged"
+PREDICTED_CYCLES_TOPIC = "/model/cycles"
+
+
+def add_plot(sub: argparse._SubParsersAction) -> None:
+    defaults = "; ".join(f"{kind}: {whats[0]}" for kind, whats in WHATS.items())
+    p = add_command(
+        sub, "plot", run_plot,
+        help="draw a recording or a calibration table as a PNG or SVG picture (no viewer, no display)",
+        description="\n".join([
+            *_wrapped("Draw one figure of a recording (raw, processed or predicted) or of a calibration table "
+                      "(.json from `crankpress calibrate`) into a PNG or SVG file, with matplotlib (the plot "
+                      "extra: pip install 'crankpress[plot]'). No display is needed."),
+            "", "--what:",
+            *(line for w, h in WHAT_HELP.items() for line in _wrapped(f"{w:<15} {h}", "  ", " " * 18)),
+            "", *_wrapped(f"default --what by kind of file: {defaults}. A --what the file cannot give is "
+                          "refused, naming those it can."),
+        ]),
+        epilog=(
+            "examples:\n"
+            "  crankpress plot recordings/encoder.json -o docs/img/calibration.png\n"
+            "  crankpress plot recordings/nominal.mcap -o speed.png\n"
+            "  crankpress plot recordings/nominal_processed.mcap --what pv --cylinder 2 -o pv.svg\n"
+            "  crankpress plot recordings/nominal_pred.mcap --what reconstruction --cycle 20 -o rec.png"
+        ),
+    )
+    add_input(p, "file", expects="a .mcap recording or a calibration .json",
+              help="recording (.mcap: raw, processed or predicted) or calibration table (.json)")
+    add_output(p, "picture to write: .png or .svg", required=True)
+    add_overwrite(p)
+    p.add_argument("--what", choices=tuple(WHAT_HELP), help="the figure (default: by kind of file, see above)")
+    p.add_argument("--cycle", type=NON_NEGATIVE_INT, metavar="N",
+                   help="engine cycle to show (pressure, speed, pv, reconstruction; default: the first complete one)")
+    p.add_argument("--count", type=POSITIVE_INT, default=1, metavar="N",
+                   help="consecutive cycles to show from --cycle (pressure, speed of a processed file; default 1)")
+    p.add_argument("--cylinder", type=POSITIVE_INT, metavar="K",
+                   help="only cylinder K (pressure, cycles, reconstruction; pv: default the first indicated one)")
+
+
+def _wrapped(text: str, first: str = "", rest: str = "") -> list[str]:
+    import textwrap
+
+    from ..wording import MAX_LINE_CHARS
+
+    return textwrap.wrap(text, MAX_LINE_CHARS - 2, initial_indent=first, subsequent_indent=rest)
+
+
+def file_kind(path: Path) -> tuple[str, Recording | None]:
+    """``("calibration", None)`` for a .json file, else the recording opened and its kind:
+    ``predicted`` (it has ``/model/merged``), ``processed`` (``/derived/merged``) or ``raw``."""
+    if path.suffix.lower() == ".json":
+        return "calibration", None
+    from ..recording.reader import open_recording
+
+    rec = open_recording(path)
+    topics = {t.topic for t in rec.topics()}
+    if PREDICTED_MERGED_TOPIC in topics:
+        return "predicted", rec
+    if "/derived/merged" in topics:
+        return "processed", rec
+    return "raw", rec
+
+
+def choose_what(kind: str, what: str | None, path: Path, raw_kind: str | None = None) -> str:
+    """The figure to draw: ``what``, or the kind's default; ValueError naming those the file can give."""
+    whats = WHATS[kind] if raw_kind in (None, "encoder") else ()
+    if not whats:
+        raise ValueError(f"{path}: a raw {raw_kind} recording gives no figure before processing; process it "
+                         "(crankpress process) and plot the processed file")
+    if what is None:
+        return whats[0]
+    if what not in whats:
+        can = ", ".join(f"--what {w}" for w in whats)
+        raise ValueError(f"--what {what}: {path} is a {kind} {_noun(kind)}, which gives {can}")
+    return what
+
+
+def _noun(kind: str) -> str:
+    return "table" if kind == "calibration" else "recording"
+
+
+def operating_point(metadata: dict, measured_rpm: float | None = None) -> str:
+    """``1000 rpm, 10 Nm`` from the recording's test point (``coast-down`` for one); the
+    measured speed when the test point does not say it; "" when nothing is known."""
+    tp = metadata.get("test_point") or {}
+    if not isinstance(tp, dict):
+        tp = {}
+    if tp.get("mode") == "coast_down":
+        return "coast-down"
+    parts = []
+    speed = tp.get("speed_rpm")
+    if isinstance(speed, (int, float)):
+        parts.append(f"{speed:g} rpm")
+    elif measured_rpm is not None:
+        parts.append(f"{measured_rpm:.0f} rpm measured")
+    load = tp.get("load_nm")
+    if isinstance(load, (int, float)):
+        parts.append(f"{load:g} Nm")
+    if tp.get("mode") == "motored":
+        parts.append("motored")
+    return ", ".join(parts)
+
+
+def _title(path: Path, point: str, detail: str = "") -> str:
+    return ": ".join(s for s in (path.name, ", ".join(t for t in (point, detail) if t)) if s)
+
+
+@dataclass(frozen=True)
+class Shown:
+    """The cycles a figure shows: row indices into the file's cycles and their numbers."""
+
+    rows: np.ndarray
+    cycles: np.ndarray
+
+    @property
+    def detail(self) -> str:
+        k = [int(c) for c in self.cycles]
+        return f"cycle {k[0]}" if len(k) == 1 else f"cycles {k[0]}-{k[-1]}"
+
+
+def shown_cycles(cycles: np.ndarray, first: int | None, count: int, path: Path) -> Shown:
+    """The rows of ``count`` consecutive cycles from engine cycle ``first`` (None: the first);
+    ValueError naming --cycle and the cycles the file holds."""
+    cycles = np.asarray(cycles, dtype=np.int64)
+    if first is None:
+        start = 0
+    else:
+        found = np.flatnonzero(cycles == first)
+        if not found.size:
+            raise ValueError(f"--cycle {first}: {path} holds complete cycles {_ranges(cycles)}; choose one of them")
+        start = int(found[0])
+    rows = np.arange(start, min(start + count, len(cycles)))
+    return Shown(rows, cycles[rows])
+
+
+def _ranges(cycles: np.ndarray) -> str:
+    """``2-40, 42-57`` of sorted cycle numbers."""
+    out, k = [], [int(c) for c in cycles]
+    i = 0
+    while i < len(k):
+        j = i
+        while j + 1 < len(k) and k[j + 1] == k[j] + 1:
+            j += 1
+        out.append(str(k[i]) if i == j else f"{k[i]}-{k[j]}")
+        i = j + 1
+    return ", ".join(out)
+
+
+def cylinder_columns(cylinders: tuple, wanted: int | None, path: Path) -> list[int]:
+    """Columns of the cylinders to show: all, or that of ``--cylinder`` (ValueError when not indicated)."""
+    if wanted is None:
+        return list(range(len(cylinders)))
+    if wanted not in cylinders:
+        raise ValueError(f"--cylinder {wanted}: {path} has the pressure of cylinder"
+                         f"{'s' if len(cylinders) != 1 else ''} {', '.join(map(str, cylinders))}; choose one of them")
+    return [list(cylinders).index(wanted)]
+
+
+def _joined(cs: CycleSet, shown: Shown, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Crank angle (relative to the first shown cycle's TDC frame) and ``values`` of the shown
+    cycles end to end."""
+    theta = cs.theta_deg[shown.rows] - 720.0 * float(shown.cycles[0])
+    return theta.reshape(-1), values[shown.rows].reshape(-1, *values.shape[2:])
+
+
+# ---------------------------------------------------------------- the figures of each kind
+
+def calibration_plot(path: Path) -> Figure:
+    """The mark errors of an encoder calibration table (tooth errors of a tooth-wheel one)."""
+    from ..documents import loads_json
+    from ..process.calibration import CALIBRATION_KIND, CalibrationError, EncoderCalibration, read_text
+    from ..process.tooth_calibration import TOOTH_CALIBRATION_KIND, ToothCalibration
+    from ..viz.plot import calibration_figure
+
+    text = read_text(path)
+    try:
+        kind = loads_json(text).get("kind")
+    except (ValueError, AttributeError):
+        kind = None
+    if kind == TOOTH_CALIBRATION_KIND:
+        tooth = ToothCalibration.load(path)
+        return calibration_figure(tooth.error_deg, what="tooth",
+                                  title=_title(path, f"{tooth.wheel.name} wheel", _used(tooth.revolutions_used)))
+    if kind != CALIBRATION_KIND:
+        raise CalibrationError(f"{path}: not a calibration table (kind {kind!r}); expected the .json of "
+                               "`crankpress calibrate`, or a recording (.mcap)")
+    enc = EncoderCalibration.load(path)
+    error = enc.mark_deg - np.arange(enc.ppr) * (360.0 / enc.ppr)
+    return calibration_figure(error, title=_title(path, f"{enc.ppr} ppr encoder", _used(enc.revolutions_used)))
+
+
+def _used(revolutions: int) -> str:
+    from ..wording import plural
+
+    return f"from {plural(revolutions, 'revolution')}" if revolutions else ""
+
+
+def raw_speed_plot(rec: Recording, path: Path) -> Figure:
+    """Crank speed against time from a raw recording's encoder edges: per revolution over the
+    whole file (1 ppr edges), and mark by mark over its first :data:`RAW_DETAIL_REVOLUTIONS`."""
+    from ..conventions import ENCODER_PPR, revolutions_per_time_rpm
+    from ..process.calibration import encoder_ppr
+    from ..process.edges import counter_origin_from_metadata, edges_init, edges_step
+    from ..process.offline import read_counter_blocks
+    from ..recording.info import ENCODER_TOPICS
+    from ..viz.plot import speed_figure
+    from ..wording import plural
+
+    ppr = encoder_ppr(rec.metadata) or ENCODER_PPR
+    state = edges_init(counter_origin_from_metadata(rec.metadata))
+    times: dict[str, list[np.ndarray]] = {}
+    for block in read_counter_blocks(rec, ENCODER_TOPICS):
+        state, edges = edges_step(state, block)
+        times.setdefault(edges.channel, []).append(edges.seconds())
+    fine = np.concatenate(times.get("deg", [np.zeros(0)]))
+    rev = np.concatenate(times.get("rev", [np.zeros(0)]))
+    panels = []
+    if rev.size >= 2:
+        panels.append(([("per revolution (1 ppr edges)", 0.5 * (rev[1:] + rev[:-1]),
+                         revolutions_per_time_rpm(360.0, np.diff(rev)))], "time (s since the start trigger)"))
+    if fine.size >= 3:
+        t = fine[:RAW_DETAIL_REVOLUTIONS * ppr + 1]
+        panels.append(([(f"every mark ({ppr} ppr track, not calibrated), the first "
+                         f"{plural(RAW_DETAIL_REVOLUTIONS, 'revolution')}", 0.5 * (t[1:] + t[:-1]),
+                         revolutions_per_time_rpm(360.0 / ppr, np.diff(t)))], "time (s since the start trigger)"))
+    if not panels:
+        raise ValueError(f"{path}: no encoder edges to measure the speed from (topics {', '.join(ENCODER_TOPICS)})")
+    from ..process.offline import measured_speed_rpm
+
+    point = operating_point(rec.metadata, measured_speed_rpm(rec))
+    return speed_figure(panels, title=_title(path, point, "raw encoder"))
+
+
+def processed_plot(what: str, path: Path, args: argparse.Namespace) -> Figure:
+    """A figure of a processed recording (:func:`~crankpress.process.dataset.load_cycles`)."""
+    from ..conventions import rad_s_to_rpm, speed_over_angle_rpm, wrap_local_deg
+    from ..process.dataset import load_cycles
+    from ..viz import plot as V
+
+    cs = load_cycles(path)
+    point = operating_point(cs.metadata, float(speed_over_angle_rpm(cs.omega_rad_s.ravel())))
+    if what == "cycles":
+        cols = cylinder_columns(cs.cylinders, args.cylinder, path)
+        figures = {k: cs.metrics[k][:, cols] for k in V.CYCLE_FIGURES}
+        return V.cycles_figure(cs.cycles, figures, [cs.cylinders[c] for c in cols],
+                               title=_title(path, point, f"{len(cs)} cycles"), source="measured")
+    count = 1 if what == "pv" else args.count
+    shown = shown_cycles(cs.cycles, args.cycle, count, path)
+    if what == "speed":
+        lines = [(f"cycle {int(cs.cycles[r])}", cs.theta_deg[r] - 720.0 * float(cs.cycles[r]),
+                  np.asarray(rad_s_to_rpm(cs.omega_rad_s[r]))) for r in shown.rows]
+        return V.speed_figure([(lines, "crank angle (deg, 0 = firing TDC of cylinder 1)")],
+                              title=_title(path, point, shown.detail))
+    if what == "pressure":
+        cols = cylinder_columns(cs.cylinders, args.cylinder, path)
+        theta, p = _joined(cs, shown, cs.pressure_bar)
+        traces = {f"cylinder {cs.cylinders[c]}": p[:, c] for c in cols}
+        tdc = [t + 720.0 * k for k in range(len(shown.rows)) for t in (cs.firing_tdc_deg[c] for c in cols)]
+        return V.pressure_figure(theta, traces, title=_title(path, point, shown.detail), firing_tdc_deg=tdc)
+    # pv: one cylinder, one cycle
+    cylinder = args.cylinder if args.cylinder is not None else cs.cylinders[0]
+    (col,) = cylinder_columns(cs.cylinders, cylinder, path)
+    geo = cs.engine.corrected_geometry()
+    row = int(shown.rows[0])
+    local = wrap_local_deg(cs.theta_deg[row] - cs.firing_tdc_deg[col])
+    volume_cm3 = geo.cylinder_volume_m3(local) * 1e6
+    return V.pv_figure(volume_cm3, cs.pressure_bar[row, :, col], label=f"cylinder {cylinder}",
+                       title=_title(path, point, f"{shown.detail}, cylinder {cylinder}"))
+
+
+@dataclass(frozen=True)
+class Predicted:
+    """The arrays of a predicted recording: measured and reconstructed merged traces per
+    cycle, the reconstruction's per-cycle figures, its engine and indicated cylinders."""
+
+    cycles: np.ndarray
+    theta0_deg: np.ndarray  # (n,) absolute angle of each cycle's first sample
+    step_deg: float
+    measured_bar: np.ndarray  # (n, N)
+    reconstructed_bar: np.ndarray  # (n, N)
+    figures: dict  # key of CYCLE_FIGURES -> (n, n_cyl)
+    cylinders: tuple
+    firing_tdc_deg: tuple  # of each indicated cylinder
+    window_deg: float
+    model: str
+    metadata: dict
+
+
+def read_predicted(rec: Recording, path: Path) -> Predicted:
+    """The :class:`Predicted` arrays of ``rec`` (a ``crankpress predict`` output)."""
+    from ..recording import blocks as B
+    from ..recording.info import RecordingInfo
+    from ..viz.plot import CYCLE_FIGURES
+
+    info = RecordingInfo.from_recording(rec)
+    pred: dict[int, B.MergedPressure] = {}
+    meas: dict[int, B.MergedPressure] = {}
+    rows: dict[tuple[int, int], B.CycleMetrics] = {}
+    model = ""
+    for topic, _, block in rec.iter_messages([PREDICTED_MERGED_TOPIC, "/derived/merged", PREDICTED_CYCLES_TOPIC]):
+        if isinstance(block, B.MergedPressure):
+            (pred if topic == PREDICTED_MERGED_TOPIC else meas)[block.cycle] = block
+        elif isinstance(block, B.CycleMetrics):
+            rows[(block.cycle, block.cylinder)] = block
+            model = model or block.source
+    cycles = np.array(sorted(set(pred) & set(meas)), dtype=np.int64)
+    if not cycles.size:
+        raise ValueError(f"{path}: no cycle with both /model/merged and /derived/merged; expected the output of "
+                         "`crankpress predict`")
+    indicated = info.provenance.get("indicated_cylinders") or sorted({c for _, c in rows})
+    cylinders = tuple(int(c) for c in indicated) or (1,)
+    tdc_all = info.engine.corrected_geometry().firing_tdc_deg
+    figures = {k: np.array([[getattr(rows[(int(k_), c)], k) if (int(k_), c) in rows else np.nan
+                             for c in cylinders] for k_ in cycles]) for k in CYCLE_FIGURES}
+    return Predicted(cycles, np.array([pred[int(k)].theta0_deg for k in cycles]), pred[int(cycles[0])].step_deg,
+                     np.stack([meas[int(k)].pressure_bar for k in cycles]),
+                     np.stack([pred[int(k)].pressure_bar for k in cycles]), figures, cylinders,
+                     tuple(float(tdc_all[c - 1]) for c in cylinders), 720.0 / len(tdc_all), model or "model",
+                     info.metadata)
+
+
+def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespace) -> Figure:
+    """A figure of a predicted recording (``crankpress predict``)."""
+    from ..viz import plot as V
+
+    pr = read_predicted(rec, path)
+    point = operating_point(pr.metadata)
+    if what == "cycles":
+        cols = cylinder_columns(pr.cylinders, args.cylinder, path)
+        return V.cycles_figure(pr.cycles, {k: v[:, cols] for k, v in pr.figures.items()},
+                               [pr.cylinders[c] for c in cols], title=_title(path, point, f"{len(pr.cycles)} cycles"),
+                               source=f"reconstructed, {pr.model}")
+    shown = shown_cycles(pr.cycles, args.cycle, 1 if what == "reconstruction" else args.count, path)
+    n = pr.measured_bar.shape[1]
+    theta = (pr.theta0_deg[shown.rows, None] - 720.0 * float(shown.cycles[0])
+             + pr.step_deg * np.arange(n)).reshape(-1)
+    measured = pr.measured_bar[shown.rows].reshape(-1)
+    reconstructed = pr.reconstructed_bar[shown.rows].reshape(-1)
+    if what == "pressure":
+        return V.pressure_figure(theta, {"merged, measured": measured, f"merged, reconstructed ({pr.model})":
+                                         reconstructed}, title=_title(path, point, shown.detail))
+    from ..model.evaluate import cycle_errors
+
+    cols = cylinder_columns(pr.cylinders, args.cylinder, path)
+    theta0 = float(pr.theta0_deg[0]) - 720.0 * float(pr.cycles[0])
+    errors = cycle_errors(np.nan_to_num(pr.reconstructed_bar), pr.measured_bar, theta0_deg=theta0,
+                          step_deg=pr.step_deg, firing_tdc_deg=pr.firing_tdc_deg, window_deg=pr.window_deg)
+    err = errors.pmax_err_pct
+    err = np.where(np.isfinite(pr.reconstructed_bar).all(axis=1)[:, None], err, np.nan)  # implausible: NaN
+    return V.reconstruction_figure(theta, measured, reconstructed, cycles=pr.cycles, pmax_err_pct=err[:, cols],
+                                   cylinders=[pr.cylinders[c] for c in cols], shown_cycle=int(shown.cycles[0]),
+                                   model=pr.model, title=_title(path, point, shown.detail))
+
+
+def plot_figure(path: Path, args: argparse.Namespace) -> tuple[str, Figure]:
+    """The --what chosen for ``path`` and its figure."""
+    kind, rec = file_kind(path)
+    if kind == "calibration":
+        return choose_what(kind, args.what, path), calibration_plot(path)
+    assert rec is not None
+    raw_kind = None
+    if kind == "raw":
+        from ..recording.info import RecordingInfo
+
+        info = RecordingInfo.from_recording(rec)
+        raw_kind = info.kind.value if info.kind is not None else "unknown"
+    what = choose_what(kind, args.what, path, raw_kind)
+    if kind == "raw":
+        return what, raw_speed_plot(rec, path)
+    if kind == "processed":
+        return what, processed_plot(what, path, args)
+    return what, predicted_plot(what, path, rec, args)
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from ..recording.output import AtomicOutput
+    from ..viz.plot import FORMATS
+
+    fmt = FORMATS.get(args.output.suffix.lower())
+    if fmt is None:
+        raise ValueError(f"-o {args.output}: name a .png or .svg file (the suffix gives the format)")
+    out = AtomicOutput(args.output, inputs=(args.file,), overwrite=args.overwrite, what="a picture")
+    from ..viz.plot import save_figure
+
+    what, fig = plot_figure(args.file, args)
+    tmp = out.begin()
+    try:
+        save_figure(fig, tmp, fmt)
+    except BaseException:
+        out.abort()
+        raise
+    out.commit()
+    print(f"wrote {args.output}: the {what} figure of {args.file} ({fmt.upper()}, "
+          f"{args.output.stat().st_size / 1024:.0f} kB)")
+    return 0
+
+
+COMMANDS = (add_plot,)

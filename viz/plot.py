@@ -1,0 +1,204 @@
+"""Figures as PNG or SVG files with matplotlib, from plain numpy arrays (``crankpress plot``).
+
+The only module that imports matplotlib, and only when a figure is drawn (:func:`pyplot`,
+with the Agg backend: no display is needed). Like the Rerun logging of this package it
+knows nothing of the stages: the front door (:mod:`crankpress.cli.plot`) reads the file
+through the project's readers and hands each function here its arrays, a title and the
+output path. SVG text stays text (``svg.fonttype = "none"``), so the axis labels can be
+searched, and the files carry no date, so the same data give the same bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = ["FORMATS", "PlotUnavailableError", "pyplot", "calibration_figure", "speed_figure", "pressure_figure",
+           "pv_figure", "cycles_figure", "reconstruction_figure", "save_figure"]
+
+#: Output suffix -> matplotlib format.
+FORMATS = {".png": "png", ".svg": "svg"}
+#: Figure size (inches) and resolution: 800 x 450 pixels, a few tens of kB as PNG.
+FIGSIZE_IN = (8.0, 4.5)
+TALL_FIGSIZE_IN = (8.0, 6.0)
+DPI = 100
+#: Colours of a PNG's palette: line figures need few, and a palette image is a third of the size.
+PNG_COLOURS = 64
+#: The per-cycle figures of :func:`cycles_figure`: key -> axis label.
+CYCLE_FIGURES = {"pmax_bar": "Pmax (bar)", "theta_pmax_deg": "angle of Pmax (deg after firing TDC)",
+                 "imep_net_bar": "net IMEP (bar)"}
+
+
+class PlotUnavailableError(RuntimeError):
+    """matplotlib is not installed (the ``plot`` extra)."""
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend, with SVG text kept as text.
+
+    Raises
+    ------
+    PlotUnavailableError
+        matplotlib is missing: says how to install it.
+    """
+    try:
+        import matplotlib
+    except ImportError:
+        raise PlotUnavailableError("matplotlib is not installed; install the plot extra: "
+                                   "pip install 'crankpress[plot]' (make installs it)") from None
+    matplotlib.use("Agg")
+    matplotlib.rcParams["svg.fonttype"] = "none"
+    matplotlib.rcParams["svg.hashsalt"] = "crankpress"
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure(tall: bool = False, rows: int = 1, sharex: bool = False) -> tuple[Figure, list[Axes]]:
+    plt = pyplot()
+    fig, axes = plt.subplots(rows, 1, figsize=TALL_FIGSIZE_IN if tall else FIGSIZE_IN, dpi=DPI, sharex=sharex,
+                             squeeze=False, layout="constrained")
+    return fig, list(axes[:, 0])
+
+
+def save_figure(fig: Figure, path: str | Path, fmt: str) -> None:
+    """Write ``fig`` to ``path`` (any name: a temporary file) as ``fmt`` (``png``: a palette image of
+    :data:`PNG_COLOURS` colours; ``svg``: text as text), then close it."""
+    try:
+        if fmt == "svg":
+            fig.savefig(path, format="svg", metadata={"Date": None})
+            return
+        from PIL import Image  # matplotlib's own dependency
+
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())  # type: ignore[attr-defined]
+        image = Image.fromarray(rgba[..., :3]).quantize(colors=PNG_COLOURS, method=Image.Quantize.MEDIANCUT,
+                                                        dither=Image.Dither.NONE)
+        image.save(path, format="PNG", optimize=True)
+    finally:
+        pyplot().close(fig)
+
+
+def calibration_figure(error: np.ndarray, *, title: str, what: str = "mark") -> Figure:
+    """The error of every mark (or tooth) of a calibration table, true angle minus nominal,
+    against its index: in arc-seconds when every error is below 0.5 deg, else in deg."""
+    error = np.asarray(error, dtype=np.float64)
+    arcsec = bool(np.all(np.abs(error) < 0.5))
+    y = error * 3600.0 if arcsec else error
+    fig, (ax,) = _figure()
+    index = np.arange(error.shape[0])
+    ax.plot(index, y, lw=1.0, marker="." if error.shape[0] <= 120 else None, color="C0")
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel(f"{what} index (after the {'index edge' if what == 'mark' else 'gap'})")
+    ax.set_ylabel(f"{what} error, true - nominal ({'arc-seconds' if arcsec else 'deg'})")
+    rms = float(np.sqrt(np.mean(error ** 2))) if error.size else 0.0
+    ax.set_title(title)
+    ax.text(0.01, 0.97, f"RMS {rms * 3600.0:.0f} arc-seconds ({rms:.4f} deg), {error.shape[0]} {what}s",
+            transform=ax.transAxes, va="top", fontsize=9)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def speed_figure(panels: Sequence[tuple[Sequence[tuple[str, np.ndarray, np.ndarray]], str]], *, title: str) -> Figure:
+    """Crank speed (rpm) against time or crank angle: one panel per ``(lines, xlabel)``, each
+    line ``(label, x, rpm)``."""
+    fig, axes = _figure(tall=len(panels) > 1, rows=len(panels))
+    for ax, (lines, xlabel) in zip(axes, panels, strict=True):
+        for label, x, rpm in lines:
+            ax.plot(x, rpm, lw=0.9, label=label)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("crank speed (rpm)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[0].set_title(title)
+    return fig
+
+
+def pressure_figure(theta_deg: np.ndarray, traces: Mapping[str, np.ndarray], *, title: str,
+                    firing_tdc_deg: Sequence[float] = ()) -> Figure:
+    """Pressures (bar) against crank angle (deg): ``traces`` label -> array like ``theta_deg``;
+    the firing TDCs are marked."""
+    fig, (ax,) = _figure()
+    for label, p in traces.items():
+        ax.plot(theta_deg, p, lw=1.0, label=label)
+    lo, hi = float(np.min(theta_deg)), float(np.max(theta_deg))
+    for tdc in firing_tdc_deg:
+        ax.axvline(tdc, color="0.75", lw=0.7, ls=":")
+    ax.set_xlim(lo, hi)
+    ax.set_xlabel("crank angle (deg, 0 = firing TDC of cylinder 1)")
+    ax.set_ylabel("cylinder pressure (bar)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    return fig
+
+
+def pv_figure(volume_cm3: np.ndarray, pressure_bar: np.ndarray, *, label: str, title: str) -> Figure:
+    """The p-V diagram of one cylinder over one cycle, log-log (pressures at or below zero left out)."""
+    v = np.asarray(volume_cm3, dtype=np.float64)
+    p = np.asarray(pressure_bar, dtype=np.float64)
+    keep = p > 0
+    fig, (ax,) = _figure()
+    ax.loglog(v[keep], p[keep], lw=1.0, label=label)
+    ax.set_xlabel("cylinder volume (cm³)")
+    ax.set_ylabel("cylinder pressure (bar)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
+    return fig
+
+
+def cycles_figure(cycles: np.ndarray, figures: Mapping[str, np.ndarray], cylinders: Sequence[int], *, title: str,
+                  source: str = "") -> Figure:
+    """Per-cycle figures (:data:`CYCLE_FIGURES`: arrays (n_cycles, n_cylinders)) against the
+    cycle number, one line per cylinder, one panel per figure."""
+    keys = [k for k in CYCLE_FIGURES if k in figures]
+    fig, axes = _figure(tall=True, rows=len(keys), sharex=True)
+    for ax, key in zip(axes, keys, strict=True):
+        values = np.asarray(figures[key], dtype=np.float64)
+        for c, cyl in enumerate(cylinders):
+            ax.plot(cycles, values[:, c], lw=0.9, marker="." if len(cycles) <= 60 else None,
+                    label=f"cylinder {cyl}")
+        ax.set_ylabel(CYCLE_FIGURES[key], fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    axes[0].legend(fontsize=8, loc="best", ncol=min(len(cylinders), 6))
+    axes[-1].set_xlabel(f"engine cycle{f' ({source})' if source else ''}")
+    return fig
+
+
+def reconstruction_figure(theta_deg: np.ndarray, measured_bar: np.ndarray, reconstructed_bar: np.ndarray, *,
+                          cycles: np.ndarray, pmax_err_pct: np.ndarray, cylinders: Sequence[int], shown_cycle: int,
+                          model: str, title: str) -> Figure:
+    """The reconstructed merged pressure over the measured one for one cycle (top) and the
+    Pmax error (%) of every cycle, per cylinder (bottom; the shown cycle marked)."""
+    fig, (top, bottom) = _figure(tall=True, rows=2)
+    top.plot(theta_deg, measured_bar, lw=1.2, color="0.2", label="measured")
+    top.plot(theta_deg, reconstructed_bar, lw=1.0, color="C3", ls="--", label=f"reconstructed ({model})")
+    top.set_xlim(float(np.min(theta_deg)), float(np.max(theta_deg)))
+    top.set_xlabel(f"crank angle (deg, 0 = firing TDC of cylinder 1), cycle {shown_cycle}")
+    top.set_ylabel("merged pressure (bar)")
+    top.set_title(title)
+    top.grid(alpha=0.3)
+    top.legend(fontsize=8, loc="upper right")
+    err = np.asarray(pmax_err_pct, dtype=np.float64)
+    for c, cyl in enumerate(cylinders):
+        bottom.plot(cycles, err[:, c], lw=0.9, marker="." if len(cycles) <= 60 else None, label=f"cylinder {cyl}")
+    bottom.axhline(0.0, color="0.6", lw=0.8)
+    bottom.axvline(shown_cycle, color="0.75", lw=0.8, ls=":")
+    bottom.set_xlabel("engine cycle")
+    bottom.set_ylabel("Pmax error (%)")
+    finite = err[np.isfinite(err)]
+    if finite.size:
+        bottom.text(0.01, 0.95, f"mean |Pmax error| {float(np.mean(np.abs(finite))):.2f} %",
+                    transform=bottom.transAxes, va="top", fontsize=9)
+    bottom.grid(alpha=0.3)
+    bottom.legend(fontsize=8, loc="upper right", ncol=min(len(cylinders), 6))
+    return fig
