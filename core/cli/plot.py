@@ -16,13 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from .options import NON_NEGATIVE_INT, POSITIVE_INT, add_command, add_input, add_output, add_overwrite
 
 if TYPE_CHECKING:
+    import numpy as np
     from matplotlib.figure import Figure
 
+    from ..model.evaluate import CycleErrors
     from ..process.dataset import CycleSet
     from ..recording.reader import Recording
 
@@ -173,6 +173,8 @@ class Shown:
 def shown_cycles(cycles: np.ndarray, first: int | None, count: int, path: Path) -> Shown:
     """The rows of ``count`` consecutive cycles from engine cycle ``first`` (None: the first);
     ValueError naming --cycle and the cycles the file holds."""
+    import numpy as np
+
     cycles = np.asarray(cycles, dtype=np.int64)
     if first is None:
         start = 0
@@ -219,6 +221,8 @@ def _joined(cs: CycleSet, shown: Shown, values: np.ndarray) -> tuple[np.ndarray,
 
 def calibration_plot(path: Path) -> Figure:
     """The mark errors of an encoder calibration table (tooth errors of a tooth-wheel one)."""
+    import numpy as np
+
     from ..documents import loads_json
     from ..process.calibration import CALIBRATION_KIND, CalibrationError, EncoderCalibration, read_text
     from ..process.tooth_calibration import TOOTH_CALIBRATION_KIND, ToothCalibration
@@ -250,6 +254,8 @@ def _used(revolutions: int) -> str:
 def raw_speed_plot(rec: Recording, path: Path) -> Figure:
     """Crank speed against time from a raw recording's encoder edges: per revolution over the
     whole file (1 ppr edges), and mark by mark over its first :data:`RAW_DETAIL_REVOLUTIONS`."""
+    import numpy as np
+
     from ..conventions import ENCODER_PPR, revolutions_per_time_rpm
     from ..process.calibration import encoder_ppr
     from ..process.edges import counter_origin_from_metadata, edges_init, edges_step
@@ -285,6 +291,8 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
 
 def processed_plot(what: str, path: Path, args: argparse.Namespace) -> Figure:
     """A figure of a processed recording (:func:`~crankpress.process.dataset.load_cycles`)."""
+    import numpy as np
+
     from ..conventions import rad_s_to_rpm, speed_over_angle_rpm, wrap_local_deg
     from ..process.dataset import load_cycles
     from ..viz import plot as V
@@ -340,6 +348,8 @@ class Predicted:
 
 def read_predicted(rec: Recording, path: Path) -> Predicted:
     """The :class:`Predicted` arrays of ``rec`` (a ``crankpress predict`` output)."""
+    import numpy as np
+
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
     from ..viz.plot import CYCLE_FIGURES
@@ -371,8 +381,23 @@ def read_predicted(rec: Recording, path: Path) -> Predicted:
                      info.metadata)
 
 
+def pmax_errors(pr: Predicted) -> CycleErrors:
+    """Pmax and its angle, measured and reconstructed, per cycle and indicated cylinder, by the
+    rule of ``crankpress evaluate`` (:func:`crankpress.model.evaluate.cycle_errors`; a cycle
+    written as NaN is scored as zeros)."""
+    import numpy as np
+
+    from ..model.evaluate import cycle_errors
+
+    theta0 = float(pr.theta0_deg[0]) - 720.0 * float(pr.cycles[0])
+    return cycle_errors(np.nan_to_num(pr.reconstructed_bar), pr.measured_bar, theta0_deg=theta0,
+                        step_deg=pr.step_deg, firing_tdc_deg=pr.firing_tdc_deg, window_deg=pr.window_deg)
+
+
 def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespace) -> Figure:
     """A figure of a predicted recording (``crankpress predict``)."""
+    import numpy as np
+
     from ..viz import plot as V
 
     pr = read_predicted(rec, path)
@@ -391,13 +416,8 @@ def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespa
     if what == "pressure":
         return V.pressure_figure(theta, {"merged, measured": measured, f"merged, reconstructed ({pr.model})":
                                          reconstructed}, title=_title(path, point, shown.detail))
-    from ..model.evaluate import cycle_errors
-
     cols = cylinder_columns(pr.cylinders, args.cylinder, path)
-    theta0 = float(pr.theta0_deg[0]) - 720.0 * float(pr.cycles[0])
-    errors = cycle_errors(np.nan_to_num(pr.reconstructed_bar), pr.measured_bar, theta0_deg=theta0,
-                          step_deg=pr.step_deg, firing_tdc_deg=pr.firing_tdc_deg, window_deg=pr.window_deg)
-    err = errors.pmax_err_pct
+    err = pmax_errors(pr).pmax_err_pct
     err = np.where(np.isfinite(pr.reconstructed_bar).all(axis=1)[:, None], err, np.nan)  # implausible: NaN
     return V.reconstruction_figure(theta, measured, reconstructed, cycles=pr.cycles, pmax_err_pct=err[:, cols],
                                    cylinders=[pr.cylinders[c] for c in cols], shown_cycle=int(shown.cycles[0]),

@@ -1,0 +1,224 @@
+"""`crankpress plot`: every figure of raw, processed and predicted recordings and of a calibration
+table as PNG and SVG, on the default 3-cylinder bed and on a 4-cylinder engine at another speed."""
+
+import argparse
+import struct
+import sys
+
+import numpy as np
+import pytest
+from helpers.cli import processed_run
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.cli.plot import (
+    WHAT_HELP,
+    WHATS,
+    choose_what,
+    operating_point,
+    plot_figure,
+    pmax_errors,
+    read_predicted,
+    shown_cycles,
+)
+from crankpress.process.dataset import load_cycles
+from crankpress.recording.reader import open_recording
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: A 4-cylinder engine (firing order 1-3-4-2), every cylinder indicated.
+FOUR_CYL = SimConfig().replace(engine={"bore_m": 0.0805, "stroke_m": 0.0882, "conrod_m": 0.1436,
+                                       "compression_ratio": 10.3, "n_cylinders": 4,
+                                       "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)},
+                               crank_train={"j0_kg_m2": 0.14},
+                               adc={"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4", "p_man")})
+TRAIN = ["--epochs", "3", "--train-cycles", "10", "--val-cycles", "5", "--gap", "0", "-q"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Raw, processed and predicted recordings of the default bed (1000 rpm, 10 Nm) and of a
+    4-cylinder engine at 1800 rpm, 15 Nm, and the encoder calibration table."""
+    d = processed_run(tmp_path_factory.mktemp("plot"), cycles=22, seed=3, output="p.mcap")
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), *TRAIN]) == 0
+    assert main(["predict", str(d / "m.json"), str(d / "p.mcap"), "-o", str(d / "pred.mcap")]) == 0
+    record(SimTestBed(FOUR_CYL, speed_rpm=1800, load_nm=15, cycles=22, seed=4), d / "four.mcap", progress=False)
+    assert main(["process", str(d / "four.mcap"), "-o", str(d / "four_p.mcap"), "-q"]) == 0
+    assert main(["train", str(d / "four_p.mcap"), "-o", str(d / "m4"), *TRAIN]) == 0
+    assert main(["predict", str(d / "m4.json"), str(d / "four_p.mcap"), "-o", str(d / "four_pred.mcap")]) == 0
+    return {"calibration": d / "enc.json", "raw": d / "run.mcap", "processed": d / "p.mcap",
+            "predicted": d / "pred.mcap", "raw4": d / "four.mcap", "processed4": d / "four_p.mcap",
+            "predicted4": d / "four_pred.mcap"}
+
+
+def kind_of(key):
+    return key.rstrip("4")
+
+
+#: Text every SVG of a --what holds (axis labels with units).
+LABELS = {
+    "calibration": ["mark error, true - nominal (arc-seconds)", "mark index"],
+    "speed": ["crank speed (rpm)"],
+    "pressure": ["crank angle (deg", "pressure (bar)"],
+    "pv": ["cylinder volume (cm³)", "cylinder pressure (bar)"],
+    "cycles": ["Pmax (bar)", "angle of Pmax (deg after firing TDC)", "net IMEP (bar)", "engine cycle"],
+    "reconstruction": ["crank angle (deg", "merged pressure (bar)", "Pmax error (%)", "reconstructed (RAGD)"],
+}
+CASES = [(key, what) for key in ("calibration", "raw", "processed", "predicted", "raw4", "processed4", "predicted4")
+         for what in WHATS[kind_of(key)]]
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == PNG_SIGNATURE and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("key", "what"), CASES)
+def test_every_figure_as_png_and_svg(files, tmp_path, capsys, key, what):
+    src = files[key]
+    png, svg = tmp_path / f"{what}.png", tmp_path / f"{what}.svg"
+    assert main(["plot", str(src), "--what", what, "-o", str(png)]) == 0
+    assert f"wrote {png}: the {what} figure of {src}" in capsys.readouterr().out
+    data = png.read_bytes()
+    width, height = png_size(data)
+    assert (width, height) in ((800, 450), (800, 600))
+    assert 5_000 < len(data) < 150_000  # a picture, a few tens of kB
+    assert main(["plot", str(src), "--what", what, "-o", str(svg)]) == 0
+    text = svg.read_text(encoding="utf-8")
+    assert text.lstrip().startswith("<?xml") and "<svg" in text
+    for label in LABELS[what]:
+        assert label in text, (label, what, key)
+    assert src.name in text  # the title names the file ...
+    if key != "calibration":  # ... and the operating point
+        assert ("1800 rpm, 15 Nm" if key.endswith("4") else "1000 rpm, 10 Nm") in text
+    if key.endswith("4") and (what in ("cycles", "reconstruction") or (what, key) == ("pressure", "processed4")):
+        assert "cylinder 4" in text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", ["calibration", "raw", "processed", "predicted"])
+def test_each_kind_has_its_default_figure(files, tmp_path, capsys, key):
+    out = tmp_path / "default.png"
+    assert main(["plot", str(files[key]), "-o", str(out)]) == 0
+    assert f"the {WHATS[key][0]} figure" in capsys.readouterr().out
+    assert png_size(out.read_bytes()) >= (800, 450)
+
+
+@pytest.mark.slow
+def test_a_figure_the_file_cannot_give_names_those_it_can(files, tmp_path, capsys):
+    refused = 0
+    for key in ("calibration", "raw", "processed", "predicted"):
+        for what in set(WHAT_HELP) - set(WHATS[key]):
+            out = tmp_path / f"{key}_{what}.png"
+            assert main(["plot", str(files[key]), "--what", what, "-o", str(out)]) == 2
+            err = capsys.readouterr().err.strip()
+            assert err.count("\n") == 0 and err.startswith(f"error: --what {what}: {files[key]}")
+            assert all(f"--what {w}" in err for w in WHATS[key]), err
+            assert not out.exists()
+            refused += 1
+    assert refused == 4 * 6 - sum(len(w) for w in WHATS.values())
+
+
+@pytest.mark.slow
+def test_an_existing_picture_is_kept_without_overwrite(files, tmp_path, capsys):
+    out = tmp_path / "cal.png"
+    out.write_bytes(b"keep")
+    assert main(["plot", str(files["calibration"]), "-o", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err and out.read_bytes() == b"keep"
+    assert main(["plot", str(files["calibration"]), "-o", str(out), "--overwrite"]) == 0
+    assert out.read_bytes()[:8] == PNG_SIGNATURE
+    assert [p.name for p in tmp_path.iterdir()] == ["cal.png"]  # no temporary file left
+
+
+@pytest.mark.slow
+def test_the_same_data_give_the_same_svg(files, tmp_path):
+    a, b = tmp_path / "a.svg", tmp_path / "b.svg"
+    for out in (a, b):
+        assert main(["plot", str(files["processed"]), "--what", "pv", "-o", str(out)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("args", "message"), [
+    (["-o", "x.jpg"], "-o x.jpg: name a .png or .svg file"),
+    (["--cycle", "999", "-o", "x.png"], "--cycle 999: "),
+    (["--cylinder", "5", "-o", "x.png"], "--cylinder 5: "),
+])
+def test_bad_options_are_named(files, tmp_path, monkeypatch, capsys, args, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(["plot", str(files["processed"]), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_without_matplotlib_the_error_names_the_extra(files, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if it were not installed
+    out = tmp_path / "cal.png"
+    assert main(["plot", str(files["calibration"]), "-o", str(out)]) == 2
+    assert "pip install 'crankpress[plot]'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _args(**kw):
+    return argparse.Namespace(**{"what": None, "cycle": None, "count": 1, "cylinder": None, **kw})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("key", "cylinder"), [("processed", 2), ("processed4", 4)])
+def test_pv_volumes_are_the_engines(files, key, cylinder):
+    cs = load_cycles(files[key])
+    geo = cs.engine.corrected_geometry()
+    _, fig = plot_figure(files[key], _args(what="pv", cylinder=cylinder, cycle=int(cs.cycles[2])))
+    line = fig.axes[0].lines[0]
+    v_cm3, p_bar = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+    assert geo.n_cylinders == (4 if key.endswith("4") else 3)
+    assert v_cm3.min() == pytest.approx(geo.clearance_volume_m3 * 1e6, rel=1e-3)
+    assert v_cm3.max() == pytest.approx((geo.clearance_volume_m3 + geo.swept_volume_m3) * 1e6, rel=1e-3)
+    col = cs.cylinders.index(cylinder)
+    assert p_bar.max() == pytest.approx(cs.metrics["pmax_bar"][2, col], rel=0.02)  # the cylinder's own cycle
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("key", "rpm"), [("raw", 1000), ("raw4", 1800)])
+def test_raw_speed_comes_from_the_encoder_edges(files, key, rpm):
+    _, fig = plot_figure(files[key], _args())
+    per_rev, fine = (ax.lines[0] for ax in fig.axes)
+    assert np.mean(per_rev.get_ydata()) == pytest.approx(rpm, rel=0.01)
+    assert len(fine.get_ydata()) == 4 * 360  # four revolutions, mark by mark
+    assert np.mean(fine.get_ydata()) == pytest.approx(rpm, rel=0.02)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", ["predicted", "predicted4"])
+def test_reconstruction_pmax_is_the_one_predict_wrote(files, key):
+    pr = read_predicted(open_recording(files[key]), files[key])
+    errors = pmax_errors(pr)
+    assert pr.cylinders == ((1, 2, 3, 4) if key.endswith("4") else (1, 2, 3))
+    np.testing.assert_allclose(errors.pmax_pred_bar, pr.figures["pmax_bar"], rtol=1e-9)
+    np.testing.assert_allclose(errors.theta_pred_deg, pr.figures["theta_pmax_deg"], atol=1e-9)
+
+
+def test_the_refusal_names_every_figure_the_kind_gives(tmp_path):
+    path = tmp_path / "r.mcap"
+    with pytest.raises(ValueError, match=r"^--what pv: .*r\.mcap is a predicted recording, which gives "
+                                         r"--what reconstruction, --what pressure, --what cycles$"):
+        choose_what("predicted", "pv", path)
+    assert choose_what("processed", None, path) == "pressure"
+    with pytest.raises(ValueError, match="raw tooth_wheel recording gives no figure before processing"):
+        choose_what("raw", None, path, "tooth_wheel")
+
+
+def test_shown_cycles_and_operating_point(tmp_path):
+    cycles = np.array([2, 3, 4, 7, 8])
+    assert list(shown_cycles(cycles, 3, 2, tmp_path).cycles) == [3, 4]
+    assert list(shown_cycles(cycles, 8, 5, tmp_path).cycles) == [8]
+    assert shown_cycles(cycles, None, 3, tmp_path).detail == "cycles 2-4"
+    with pytest.raises(ValueError, match=r"--cycle 5: .* holds complete cycles 2-4, 7-8; choose one of them"):
+        shown_cycles(cycles, 5, 1, tmp_path)
+    assert operating_point({"test_point": {"speed_rpm": 1500.0, "load_nm": 15.0}}) == "1500 rpm, 15 Nm"
+    assert operating_point({"test_point": {"mode": "coast_down"}}) == "coast-down"
+    assert operating_point({}, 998.6) == "999 rpm measured"
