@@ -82,6 +82,9 @@ def _argv(command: str, kind: str, d, out):
     if command == "view":
         bad = _bad(d, kind, ".mcap", model)
         return ["view", str(bad), "-o", str(d / "v.rrd")], bad
+    if command == "plot":
+        bad = _bad(d, kind, ".mcap", model)
+        return ["plot", str(bad), "-o", str(d / "plot.png")], bad
     if command in ("sim-config", "engine-config"):
         bad = _bad(d, kind, ".toml", model)
         return [command, "-o", str(bad)], bad

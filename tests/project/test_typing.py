@@ -16,6 +16,7 @@ ANNOTATED_MODULES = [
     "crankpress.cli",
     "crankpress.cli.model",
     "crankpress.cli.options",
+    "crankpress.cli.plot",
     "crankpress.cli.engine",
     "crankpress.cli.process",
     "crankpress.cli.record",
@@ -118,6 +119,7 @@ ANNOTATED_MODULES = [
     "crankpress.viz.log_blocks",
     "crankpress.viz.log_model",
     "crankpress.viz.paths",
+    "crankpress.viz.plot",
     "crankpress.viz.stream",
 ]
 
