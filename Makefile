@@ -72,3 +72,8 @@ test-latest:
 
 clean-venv:
 	rm -rf $(VENV) $(LATEST)
+
+# the pictures of docs/img/ (crankpress plot), from the tutorial's recordings, made first when missing
+.PHONY: figures
+figures: $(STAMP)
+	sh docs/make_figures.sh

@@ -238,8 +238,9 @@ def calibration_plot(path: Path) -> Figure:
         return calibration_figure(tooth.error_deg, what="tooth",
                                   title=_title(path, f"{tooth.wheel.name} wheel", _used(tooth.revolutions_used)))
     if kind != CALIBRATION_KIND:
-        raise CalibrationError(f"{path}: not a calibration table (kind {kind!r}); expected the .json of "
-                               "`crankpress calibrate`, or a recording (.mcap)")
+        raise CalibrationError(f"{path}: not a calibration table (its kind is not {CALIBRATION_KIND} or "
+                               f"{TOOTH_CALIBRATION_KIND}); plot the .json of `crankpress calibrate`, or a recording "
+                               "(.mcap)")
     enc = EncoderCalibration.load(path)
     error = enc.mark_deg - np.arange(enc.ppr) * (360.0 / enc.ppr)
     return calibration_figure(error, title=_title(path, f"{enc.ppr} ppr encoder", _used(enc.revolutions_used)))

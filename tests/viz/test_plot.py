@@ -2,8 +2,10 @@
 table as PNG and SVG, on the default 3-cylinder bed and on a 4-cylinder engine at another speed."""
 
 import argparse
+import re
 import struct
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -222,3 +224,16 @@ def test_shown_cycles_and_operating_point(tmp_path):
     assert operating_point({"test_point": {"speed_rpm": 1500.0, "load_nm": 15.0}}) == "1500 rpm, 15 Nm"
     assert operating_point({"test_point": {"mode": "coast_down"}}) == "coast-down"
     assert operating_point({}, 998.6) == "999 rpm measured"
+
+
+def test_the_tutorials_pictures_are_made_by_the_figures_script():
+    """Every docs/img/ picture the tutorial shows is written by docs/make_figures.sh with
+    `crankpress plot`, and is a small PNG."""
+    root = Path(__file__).resolve().parents[2]
+    shown = set(re.findall(r"\]\(img/([\w.-]+\.png)\)", (root / "docs" / "tutorial.md").read_text()))
+    script = (root / "docs" / "make_figures.sh").read_text()
+    made = set(re.findall(r"^plot .* -o \$IMG/([\w.-]+\.png)$", script, re.M))
+    assert len(shown) >= 5 and shown <= made
+    for name in made:
+        data = (root / "docs" / "img" / name).read_bytes()
+        assert png_size(data) in ((800, 450), (800, 600)) and len(data) < 100_000, name
