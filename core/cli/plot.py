@@ -252,12 +252,22 @@ def _used(revolutions: int) -> str:
     return f"from {plural(revolutions, 'revolution')}" if revolutions else ""
 
 
+def interval_rpm(angle_deg: float, times_s: np.ndarray) -> np.ndarray:
+    """Revolutions per time (:func:`~crankpress.conventions.revolutions_per_time_rpm`) over each
+    interval of ``angle_deg`` between consecutive edge times, rpm."""
+    import numpy as np
+
+    from ..conventions import revolutions_per_time_rpm
+
+    return np.asarray(revolutions_per_time_rpm(angle_deg, np.diff(times_s)))  # type: ignore[arg-type]  # elementwise
+
+
 def raw_speed_plot(rec: Recording, path: Path) -> Figure:
     """Crank speed against time from a raw recording's encoder edges: per revolution over the
     whole file (1 ppr edges), and mark by mark over its first :data:`RAW_DETAIL_REVOLUTIONS`."""
     import numpy as np
 
-    from ..conventions import ENCODER_PPR, revolutions_per_time_rpm
+    from ..conventions import ENCODER_PPR
     from ..process.calibration import encoder_ppr
     from ..process.edges import counter_origin_from_metadata, edges_init, edges_step
     from ..process.offline import read_counter_blocks
@@ -273,15 +283,15 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
         times.setdefault(edges.channel, []).append(edges.seconds())
     fine = np.concatenate(times.get("deg", [np.zeros(0)]))
     rev = np.concatenate(times.get("rev", [np.zeros(0)]))
-    panels = []
+    panels: list[tuple[list[tuple[str, np.ndarray, np.ndarray]], str]] = []
     if rev.size >= 2:
         panels.append(([("per revolution (1 ppr edges)", 0.5 * (rev[1:] + rev[:-1]),
-                         revolutions_per_time_rpm(360.0, np.diff(rev)))], "time (s since the start trigger)"))
+                         interval_rpm(360.0, rev))], "time (s since the start trigger)"))
     if fine.size >= 3:
         t = fine[:RAW_DETAIL_REVOLUTIONS * ppr + 1]
         panels.append(([(f"every mark ({ppr} ppr track, not calibrated), the first "
                          f"{plural(RAW_DETAIL_REVOLUTIONS, 'revolution')}", 0.5 * (t[1:] + t[:-1]),
-                         revolutions_per_time_rpm(360.0 / ppr, np.diff(t)))], "time (s since the start trigger)"))
+                         interval_rpm(360.0 / ppr, t))], "time (s since the start trigger)"))
     if not panels:
         raise ValueError(f"{path}: no encoder edges to measure the speed from (topics {', '.join(ENCODER_TOPICS)})")
     from ..process.offline import measured_speed_rpm
