@@ -12,6 +12,7 @@ its mark errors.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -267,10 +268,10 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
     whole file (1 ppr edges), and mark by mark over its first :data:`RAW_DETAIL_REVOLUTIONS`."""
     import numpy as np
 
-    from ..conventions import ENCODER_PPR
+    from ..conventions import ENCODER_PPR, revolutions_per_time_rpm
     from ..process.calibration import encoder_ppr
     from ..process.edges import counter_origin_from_metadata, edges_init, edges_step
-    from ..process.offline import read_counter_blocks
+    from ..recording import blocks as B
     from ..recording.info import ENCODER_TOPICS
     from ..viz.plot import speed_figure
     from ..wording import plural
@@ -278,7 +279,9 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
     ppr = encoder_ppr(rec.metadata) or ENCODER_PPR
     state = edges_init(counter_origin_from_metadata(rec.metadata))
     times: dict[str, list[np.ndarray]] = {}
-    for block in read_counter_blocks(rec, ENCODER_TOPICS):
+    for topic, _, block in rec.iter_messages(ENCODER_TOPICS):  # not process.offline: its import takes seconds
+        if not isinstance(block, B.CounterBlock):
+            raise ValueError(f"{path}: topic {topic}: {type(block).__name__}, expected counter blocks")
         state, edges = edges_step(state, block)
         times.setdefault(edges.channel, []).append(edges.seconds())
     fine = np.concatenate(times.get("deg", [np.zeros(0)]))
@@ -294,9 +297,9 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
                          interval_rpm(360.0 / ppr, t))], "time (s since the start trigger)"))
     if not panels:
         raise ValueError(f"{path}: no encoder edges to measure the speed from (topics {', '.join(ENCODER_TOPICS)})")
-    from ..process.offline import measured_speed_rpm
-
-    point = operating_point(rec.metadata, measured_speed_rpm(rec))
+    # revolutions per time over the 1 ppr edges, as process.offline.measured_speed_rpm measures it
+    measured = revolutions_per_time_rpm(360.0 * (rev.size - 1), float(rev[-1] - rev[0])) if rev.size >= 2 else None
+    point = operating_point(rec.metadata, measured)
     return speed_figure(panels, title=_title(path, point, "raw encoder"))
 
 
@@ -435,19 +438,23 @@ def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespa
                                    model=pr.model, title=_title(path, point, shown.detail))
 
 
-def plot_figure(path: Path, args: argparse.Namespace) -> tuple[str, Figure]:
-    """The --what chosen for ``path`` and its figure."""
+def plot_figure(path: Path, args: argparse.Namespace,
+                announce: Callable[[str], object] | None = None) -> tuple[str, Figure]:
+    """The --what chosen for ``path`` and its figure; ``announce(what)`` is called once the
+    figure is chosen, before the data are read."""
     kind, rec = file_kind(path)
-    if kind == "calibration":
-        return choose_what(kind, args.what, path), calibration_plot(path)
-    assert rec is not None
     raw_kind = None
-    if kind == "raw":
+    if kind == "raw" and rec is not None:
         from ..recording.info import RecordingInfo
 
         info = RecordingInfo.from_recording(rec)
         raw_kind = info.kind.value if info.kind is not None else "unknown"
     what = choose_what(kind, args.what, path, raw_kind)
+    if announce is not None:
+        announce(what)
+    if kind == "calibration":
+        return what, calibration_plot(path)
+    assert rec is not None
     if kind == "raw":
         return what, raw_speed_plot(rec, path)
     if kind == "processed":
@@ -465,7 +472,10 @@ def run_plot(args: argparse.Namespace) -> int:
     out = AtomicOutput(args.output, inputs=(args.file,), overwrite=args.overwrite, what="a picture")
     from ..viz.plot import save_figure
 
-    what, fig = plot_figure(args.file, args)
+    def announce(what: str) -> None:
+        print(f"{args.file}: drawing the {what} figure", flush=True)
+
+    what, fig = plot_figure(args.file, args, announce)
     tmp = out.begin()
     try:
         save_figure(fig, tmp, fmt)
@@ -473,8 +483,7 @@ def run_plot(args: argparse.Namespace) -> int:
         out.abort()
         raise
     out.commit()
-    print(f"wrote {args.output}: the {what} figure of {args.file} ({fmt.upper()}, "
-          f"{args.output.stat().st_size / 1024:.0f} kB)")
+    print(f"wrote {args.output}: the {what} figure ({fmt.upper()}, {args.output.stat().st_size / 1024:.0f} kB)")
     return 0
 
 

@@ -82,7 +82,9 @@ def test_every_figure_as_png_and_svg(files, tmp_path, capsys, key, what):
     src = files[key]
     png, svg = tmp_path / f"{what}.png", tmp_path / f"{what}.svg"
     assert main(["plot", str(src), "--what", what, "-o", str(png)]) == 0
-    assert f"wrote {png}: the {what} figure of {src}" in capsys.readouterr().out
+    kb = len(png.read_bytes()) / 1024
+    assert capsys.readouterr().out.splitlines() == [f"{src}: drawing the {what} figure",
+                                                    f"wrote {png}: the {what} figure (PNG, {kb:.0f} kB)"]
     data = png.read_bytes()
     width, height = png_size(data)
     assert (width, height) in ((800, 450), (800, 600))
@@ -237,3 +239,21 @@ def test_the_tutorials_pictures_are_made_by_the_figures_script():
     for name in made:
         data = (root / "docs" / "img" / name).read_bytes()
         assert png_size(data) in ((800, 450), (800, 600)) and len(data) < 100_000, name
+
+
+def test_a_tooth_wheel_table_shows_its_tooth_errors(tmp_path, capsys):
+    """A 36-1 wheel's table (not the default 360 ppr encoder) with known tooth errors, in deg
+    once they reach half a degree."""
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    nominal = np.arange(35) * 10.0
+    error_deg = 0.6 * np.sin(2 * np.pi * np.arange(35) / 35)
+    ToothCalibration(nominal + error_deg, 36, 1, "coast_down", source="test").save(tmp_path / "wheel.json")
+    _, fig = plot_figure(tmp_path / "wheel.json", _args())
+    np.testing.assert_allclose(fig.axes[0].lines[0].get_ydata(), error_deg, atol=1e-12)
+    assert fig.axes[0].get_ylabel() == "tooth error, true - nominal (deg)"
+    out = tmp_path / "wheel.svg"
+    assert main(["plot", str(tmp_path / "wheel.json"), "-o", str(out)]) == 0
+    assert "36-1 wheel" in out.read_text() and "tooth index (after the gap)" in out.read_text()
+    assert main(["plot", str(tmp_path / "wheel.json"), "--what", "speed", "-o", str(tmp_path / "x.png")]) == 2
+    assert "which gives --what calibration" in capsys.readouterr().err
