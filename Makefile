@@ -5,6 +5,7 @@
 #   make test-latest  the suite against the newest versions the ranges allow (.venv-latest)
 #   make lint         ruff (lint and import order), then mypy on the installed package's sources
 #   make fuzz         the fuzz tests with 1000 mutated files per input kind
+#   make figures      the pictures of docs/img/ with crankpress plot (docs/make_figures.sh)
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
