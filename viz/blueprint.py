@@ -1,8 +1,9 @@
 """The default Rerun layout and the look of every series: pure functions, nothing logged here.
 
 :func:`build_blueprint` returns the layout; :func:`series_style` says how the series at
-an entity path is drawn (name, colour, lines or points). Both depend only on their
-arguments, so they are tested without a viewer.
+an entity path is drawn (name, colour, lines or points); :func:`playback_lead_deg` how far
+the trace panels reach ahead of the time cursor when a recording is played back. They
+depend only on their arguments, so they are tested without a viewer.
 """
 
 from __future__ import annotations
@@ -12,7 +13,11 @@ import re
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ..conventions import CYCLE_DEG
 from . import paths as P
+
+#: Crank angle the trace panels (speed, acceleration, pressures, encoder) show, deg: two engine cycles.
+WINDOW_DEG = int(2 * CYCLE_DEG)
 
 #: Cylinder colours (RGB), cylinder k uses ``CYLINDER_COLORS[(k - 1) % 6]``.
 CYLINDER_COLORS = ((228, 26, 28), (77, 175, 74), (55, 126, 184), (152, 78, 163), (255, 127, 0), (166, 86, 40))
@@ -64,10 +69,34 @@ def series_style(path: str) -> rr.SeriesLines | rr.SeriesPoints | None:
     return None
 
 
-def _window(timeline: str, deg: int) -> rrb.VisibleTimeRange:
-    """Show the last ``deg`` of ``timeline`` before the cursor (one engine cycle by default)."""
-    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.cursor_relative(seq=-deg),
-                                end=rrb.TimeRangeBoundary.cursor_relative())
+def playback_lead_deg(start_deg: float, first_cycle_deg: float | None, *, window_deg: int = WINDOW_DEG) -> int:
+    """How far the trace panels reach ahead of the time cursor in playback, deg.
+
+    A viewer opens a recording with its time cursor at the start of the timeline
+    (``start_deg``: the first crank angle logged); the window ``[cursor - (window_deg - lead),
+    cursor + lead]`` then holds the first complete cycle ``[first_cycle_deg, first_cycle_deg +
+    720)``, and it still does with the cursor on that cycle's start. The lead is at least one
+    cycle and at most ``window_deg``; ``first_cycle_deg`` None (no pressure logged): ``window_deg``.
+
+    Examples
+    --------
+    >>> playback_lead_deg(362, 600)  # the window at the opening cursor: [362 - 482, 362 + 958]
+    958
+    >>> playback_lead_deg(600, 600)
+    720
+    """
+    if not CYCLE_DEG <= window_deg:
+        raise ValueError(f"window_deg must be at least one engine cycle ({CYCLE_DEG:g} deg), got {window_deg}")
+    if first_cycle_deg is None:
+        return int(window_deg)
+    need = int(round(first_cycle_deg + CYCLE_DEG - start_deg))
+    return int(min(max(need, CYCLE_DEG), window_deg))
+
+
+def _window(timeline: str, deg: int, lead_deg: int = 0) -> rrb.VisibleTimeRange:
+    """Show ``deg`` of ``timeline``, from ``deg - lead_deg`` before the cursor to ``lead_deg`` after it."""
+    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.cursor_relative(seq=lead_deg - deg),
+                                end=rrb.TimeRangeBoundary.cursor_relative(seq=lead_deg))
 
 
 def _everything(*timelines: str) -> list:
@@ -87,8 +116,7 @@ def _whole_axis():
                                              end=rrb.TimeRangeBoundary.infinite()))
 
 
-def _engine_tab(window_deg: int, model: bool, provenance: rrb.View, n_cylinders: int) -> rrb.Container:
-    angle = _window(P.CRANK_ANGLE, window_deg)
+def _engine_tab(angle: rrb.VisibleTimeRange, model: bool, provenance: rrb.View, n_cylinders: int) -> rrb.Container:
     whole = _everything(P.CRANK_ANGLE, P.CYCLE, P.TIME)
     kin = rrb.Vertical(
         rrb.TimeSeriesView(name="Crank speed, rad/s", origin=P.KINEMATICS,
@@ -118,7 +146,7 @@ def _engine_tab(window_deg: int, model: bool, provenance: rrb.View, n_cylinders:
 
 
 def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool = True, raw: bool = True,
-                    window_deg: int = 1440, timeline: str = P.CRANK_ANGLE) -> rrb.Blueprint:
+                    window_deg: int = WINDOW_DEG, lead_deg: int = 0, timeline: str = P.CRANK_ANGLE) -> rrb.Blueprint:
     """The default crankpress layout.
 
     Parameters
@@ -133,13 +161,18 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
     raw : bool
         Add a "Raw" tab: encoder periods, ADC channels, set points and events.
     window_deg : int
-        Crank-angle traces show this many degrees before the time cursor (1440 = two cycles, so the
-        last complete cycle is in view while the next one is still being processed).
+        Crank angle the traces (speed, acceleration, pressures, encoder) show, deg (1440 = two
+        engine cycles).
+    lead_deg : int
+        How much of that lies after the time cursor. 0 (live work: the cursor follows the newest
+        data) shows the last two cycles, so the last complete one is in view while the next is
+        still being processed; playback uses :func:`playback_lead_deg`, so that the first complete
+        cycle is in view where the viewer opens the recording.
     timeline : str
         Timeline selected when the viewer opens (``crank_angle``, ``epoch`` for a training run).
-        Whether the time cursor follows the newest data is not part of a blueprint since
-        rerun-sdk 0.45: a live viewer follows by default, and
-        :func:`crankpress.viz.stream.open_viewer` asks it to with ``rerun.Viewer.set_time``.
+        The time cursor is not part of a blueprint in rerun-sdk 0.46: a live viewer follows the
+        newest data (:func:`crankpress.viz.stream.open_viewer` asks it to), a recording opens at
+        the start of the timeline.
 
     Returns
     -------
@@ -151,8 +184,11 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
     --------
     >>> bp = build_blueprint(training=False)
     """
+    if not 0 <= lead_deg <= window_deg:
+        raise ValueError(f"lead_deg must be 0..window_deg ({window_deg}), got {lead_deg}")
+    angle = _window(P.CRANK_ANGLE, int(window_deg), int(lead_deg))
     provenance = rrb.TextDocumentView(name="Test point and provenance", origin=P.PROVENANCE)
-    tabs = [_engine_tab(int(window_deg), model, provenance, int(n_cylinders))]
+    tabs = [_engine_tab(angle, model, provenance, int(n_cylinders))]
     if training:
         tabs.append(rrb.Horizontal(
             rrb.TimeSeriesView(name="Training curves (epoch timeline)", origin=P.TRAINING),
@@ -160,7 +196,6 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
             column_shares=[3, 1], name="Training",
         ))
     if raw:
-        angle = _window(P.CRANK_ANGLE, int(window_deg))
         tabs.append(rrb.Vertical(
             rrb.TimeSeriesView(name="Encoder periods, ticks", origin=P.RAW_ENCODER, time_ranges=angle),
             rrb.TimeSeriesView(name="ADC channels (time timeline)", origin=P.RAW_ADC),
@@ -172,7 +207,7 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         ))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
-        rrb.TimePanel(timeline=timeline),  # no play_state (removed in rerun-sdk 0.45), see open_viewer
+        rrb.TimePanel(timeline=timeline),  # no play_state or cursor in rerun-sdk 0.46, see open_viewer
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False,

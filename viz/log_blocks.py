@@ -59,6 +59,32 @@ def send_scalars(rec: rr.RecordingStream, path: str, values: ArrayLike, *, time_
     rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
 
+class CrankSpan:
+    """What was logged on the ``crank_angle`` timeline: where it starts, where the first complete cycle starts.
+
+    Attributes
+    ----------
+    start_deg : int or None
+        The smallest crank angle logged (where a viewer opens the recording), whole degrees.
+    first_cycle_deg : int or None
+        The start of the earliest complete cycle logged (a pressure block's first angle).
+    """
+
+    def __init__(self) -> None:
+        self.start_deg: int | None = None
+        self.first_cycle_deg: int | None = None
+
+    def add(self, angle_deg: ArrayLike, *, cycle: bool = False) -> None:
+        """Take in the crank angles of one series; ``cycle``: they are one complete cycle."""
+        a = np.asarray(angle_deg)
+        if a.size == 0:
+            return
+        lo = int(a.min())
+        self.start_deg = lo if self.start_deg is None else min(self.start_deg, lo)
+        if cycle:
+            self.first_cycle_deg = lo if self.first_cycle_deg is None else min(self.first_cycle_deg, lo)
+
+
 class Styler:
     """Logs each path's :func:`~crankpress.viz.blueprint.series_style` once (static)."""
 
@@ -150,6 +176,12 @@ class BlockLogger:
         figures only Pmax, its angle, net IMEP and MFB50: the live view beside processing
         (``crankpress view`` of the processed file shows everything).
 
+    Attributes
+    ----------
+    span : CrankSpan
+        Where what was logged on ``crank_angle`` starts, and its first complete cycle
+        (for :meth:`crankpress.viz.stream.Viewer.open_on_first_cycle`).
+
     Examples
     --------
     >>> rec = rr.RecordingStream("crankpress")
@@ -179,6 +211,7 @@ class BlockLogger:
         self.raw_kinematics = bool(raw_kinematics)
         self.compact = bool(compact)
         self.style = Styler(rec)
+        self.span = CrankSpan()
         self._pending = _Pending()
         self._flushed_at_s: float | None = None
         self._counters: dict[str, _Counter] = {}
@@ -207,7 +240,10 @@ class BlockLogger:
         """Send everything buffered."""
         self._pending.flush(self.rec, self.style)
 
-    def _send(self, path: str, values: ArrayLike, **indexes: ArrayLike | None) -> None:
+    def _send(self, path: str, values: ArrayLike, *, cycle_start: bool = False, **indexes: ArrayLike | None) -> None:
+        """Buffer one series; ``cycle_start``: its crank angles are one complete cycle (a pressure block)."""
+        if indexes.get("crank_angle") is not None:
+            self.span.add(indexes["crank_angle"], cycle=cycle_start)  # type: ignore[arg-type]
         self._pending.add(path, values, indexes)
 
     # -- raw -----------------------------------------------------------------------
@@ -298,7 +334,7 @@ class BlockLogger:
         cycle = None if self.compact else np.full(len(angle), b.cycle, dtype=np.int64)
         names = self.cylinders if self.cylinders and len(self.cylinders) == p.shape[1] else range(1, p.shape[1] + 1)
         for c, cyl in enumerate(names):
-            self._send(P.cylinder_pressure(cyl), p[:, c], crank_angle=angle, cycle=cycle)
+            self._send(P.cylinder_pressure(cyl), p[:, c], crank_angle=angle, cycle=cycle, cycle_start=True)
 
     def _merged(self, b: B.MergedPressure) -> None:
         p = np.asarray(b.pressure_bar)
@@ -306,11 +342,12 @@ class BlockLogger:
         if keep is not None:
             p = p[keep]
         cycle = None if self.compact else np.full(len(angle), b.cycle, dtype=np.int64)
-        self._send(P.PRESSURE_MERGED, p, crank_angle=angle, cycle=cycle)
+        self._send(P.PRESSURE_MERGED, p, crank_angle=angle, cycle=cycle, cycle_start=True)
 
     def _cycle_metrics(self, b: B.CycleMetrics) -> None:
         root = P.CYCLES if b.source == "measured" else f"{P.MODEL_CYCLES}/{b.source}"
         indexes = {"time_s": b.time_s, "crank_angle": int(round(b.firing_tdc_deg)), "cycle": b.cycle}
+        self.span.add([indexes["crank_angle"]])
         add = self._pending.add_scalar
         for field in (P.CYCLE_FIELDS_COMPACT if self.compact else P.CYCLE_FIELDS):
             add(P.cycle_metric(b.cylinder, field, root), getattr(b, field), indexes)

@@ -11,6 +11,11 @@ play state is no longer part of the blueprint, so :func:`open_viewer` asks the v
 itself (``rerun.Viewer.set_time(play_state="following")``, the viewer-control API) once the
 recording shows up there, in a background thread. A server that takes no viewer commands
 (``rerun --serve-grpc``, ``rerun --save``) only leaves a note in :attr:`Viewer.notes`.
+
+Playback of a recording (``crankpress view``) ends with :meth:`Viewer.open_on_first_cycle`:
+the blueprint again, with trace panels that hold the first complete cycle where a viewer
+opens the recording (the start of the timeline: a blueprint of rerun-sdk 0.46 cannot place
+the time cursor), and, in a live viewer, the time cursor on that cycle, paused.
 """
 
 from __future__ import annotations
@@ -32,10 +37,13 @@ from urllib.parse import urlparse
 
 import rerun as rr
 
+from . import paths as P
+
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
 
     from ..recording.output import AtomicOutput
+    from .log_blocks import CrankSpan
 
 #: Values of ``--viewer``.
 VIEWER_MODES = ("none", "spawn", "connect", "save")
@@ -115,6 +123,7 @@ class Viewer:
         self._loggers: list[Callable] = []
         self._follower: threading.Thread | None = None
         self._output: AtomicOutput | None = None  # the AtomicOutput of a ``save``: the .rrd appears on a clean close
+        self._live: tuple[str, str] | None = None  # (url, recording id) of a live viewer that takes commands
 
     @property
     def enabled(self) -> bool:
@@ -162,6 +171,35 @@ class Viewer:
 
         listen.logger = logger  # type: ignore[attr-defined]  # the wrapped listener, for close()
         return listen
+
+    def open_on_first_cycle(self, span: CrankSpan, *, timeline: str = P.CRANK_ANGLE,
+                            **blueprint_options: Any) -> None:
+        """End a playback: the viewer opens on the first complete cycle of what was logged.
+
+        Sends :func:`~crankpress.viz.blueprint.build_blueprint` ``(**blueprint_options)`` again
+        (it replaces the first one, also in a .rrd file) with the trace panels reaching
+        :func:`~crankpress.viz.blueprint.playback_lead_deg` ahead of the cursor, so that the
+        cycle is in view where a viewer opens the recording, and asks a live viewer to put its
+        time cursor on the cycle's start, paused (a viewer that does not take the request only
+        leaves a note). ``span`` is a :class:`~crankpress.viz.log_blocks.BlockLogger`'s.
+        """
+        from .blueprint import build_blueprint, playback_lead_deg
+
+        if self.rec is None or span.start_deg is None:
+            return
+        lead = playback_lead_deg(span.start_deg, span.first_cycle_deg)
+        blueprint = build_blueprint(lead_deg=lead, timeline=timeline, **blueprint_options)
+        self.call(lambda rec: rec.send_blueprint(blueprint, make_active=True, make_default=True))
+        if self._live is None or self.rec is None:
+            return
+        follower, self._follower = self._follower, None
+        self.call(lambda rec: rec.flush(timeout_sec=10.0))
+        if follower is not None:  # it would set "following" after the cursor is placed
+            follower.join(timeout=FOLLOW_WAIT_S)
+        at = span.first_cycle_deg if span.first_cycle_deg is not None else span.start_deg
+        note = seek_live(*self._live, timeline, at)
+        if note is not None:
+            self.notes.append(note)
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Flush and disconnect (waits at most about ``timeout_s``); never raises."""
@@ -285,19 +323,41 @@ def follow_live(url: str, recording_id: str, timeline: str | None = None, *,
     """
     try:
         client = rr.Viewer.connect(url)
-        deadline = time.monotonic() + wait_s
-        while True:
-            store = next((r.store_id for r in client.get_state().recordings
-                          if r.store_id.startswith("Recording:") and r.store_id.endswith(f":{recording_id}")), None)
-            if store is not None:
-                break
-            if time.monotonic() > deadline:
-                return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
-            time.sleep(0.2)
+        store = _live_store(client, recording_id, wait_s)
+        if store is None:
+            return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
         client.set_time(timeline, play_state="following", recording=store)
     except Exception as exc:  # a proxy or an older viewer: nothing logged is affected
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         return f"the viewer at {url} did not take the request to follow the newest data ({first})"
+    return None
+
+
+def _live_store(client: rr.Viewer, recording_id: str, wait_s: float) -> Any:
+    """The store id of recording ``recording_id`` once the viewer shows it (None after ``wait_s``)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        store = next((r.store_id for r in client.get_state().recordings
+                      if r.store_id.startswith("Recording:") and r.store_id.endswith(f":{recording_id}")), None)
+        if store is not None or time.monotonic() > deadline:
+            return store
+        time.sleep(0.2)
+
+
+def seek_live(url: str, recording_id: str, timeline: str, sequence: int, *, wait_s: float = FOLLOW_WAIT_S) -> str | None:
+    """Put the time cursor of the viewer at ``url`` on ``sequence`` of ``timeline``, paused.
+
+    Returns ``None`` when done, otherwise why not (never raises).
+    """
+    try:
+        client = rr.Viewer.connect(url)
+        store = _live_store(client, recording_id, wait_s)
+        if store is None:
+            return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
+        client.set_time(timeline, sequence=int(sequence), play_state="paused", recording=store)
+    except Exception as exc:  # a proxy or an older viewer: nothing logged is affected
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return f"the viewer at {url} did not take the request to show crank angle {sequence} ({first})"
     return None
 
 
@@ -392,6 +452,8 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
             viewer._output = None
         return viewer
     viewer.rec = rec
+    if url is not None:
+        viewer._live = (url, recording_id)
     if follow and url is not None:
         _start_follower(viewer, url, recording_id, _blueprint_timeline(blueprint))
     return viewer

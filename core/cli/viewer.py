@@ -248,8 +248,9 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
         extra["model"] = str(model)
     if calibration is not None:
         extra["encoder calibration"] = getattr(calibration, "source", "given")
-    bp = build_blueprint(model=model is not None, training=False, raw=True)
-    viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
+    layout = {"model": model is not None, "training": False, "raw": True,
+              "n_cylinders": info.engine.geometry.n_cylinders}
+    viewer = open_viewer(spec, recording_name=path.name, blueprint=build_blueprint(**layout), warn=warn)
     with viewer:
         indicated = (config.cylinders if run_pipeline and config is not None else
                      recording.metadata.get("provenance", {}).get("indicated_cylinders"))
@@ -273,6 +274,8 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
             # scored with the recording's engine
             arrays = reconstruct(model, derived, metadata=info.metadata, engine=info.engine, warn=warn)
             viewer.call(log_reconstruction, **arrays)
+        if getattr(listen, "logger", None) is not None:  # the viewer opens on the first complete cycle
+            viewer.open_on_first_cycle(listen.logger.span, **layout)  # type: ignore[attr-defined]
     summary.viewer_errors = list(viewer.errors)
     summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary
