@@ -172,7 +172,7 @@ class Viewer:
         listen.logger = logger  # type: ignore[attr-defined]  # the wrapped listener, for close()
         return listen
 
-    def open_on_first_cycle(self, span: CrankSpan, *, timeline: str = P.CRANK_ANGLE,
+    def open_on_first_cycle(self, span: CrankSpan | None, *, timeline: str = P.CRANK_ANGLE,
                             **blueprint_options: Any) -> None:
         """End a playback: the viewer opens on the first complete cycle of what was logged.
 
@@ -181,11 +181,16 @@ class Viewer:
         :func:`~crankpress.viz.blueprint.playback_lead_deg` ahead of the cursor, so that the
         cycle is in view where a viewer opens the recording, and asks a live viewer to put its
         time cursor on the cycle's start, paused (a viewer that does not take the request only
-        leaves a note). ``span`` is a :class:`~crankpress.viz.log_blocks.BlockLogger`'s.
+        leaves a note). ``span`` is a :class:`~crankpress.viz.log_blocks.BlockLogger`'s; with
+        nothing logged on the crank angle (``None``) the blueprint has the live windows.
         """
         from .blueprint import build_blueprint, playback_lead_deg
 
-        if self.rec is None or span.start_deg is None:
+        if self.rec is None:
+            return
+        if span is None or span.start_deg is None:
+            self.call(lambda rec: rec.send_blueprint(build_blueprint(timeline=timeline, **blueprint_options),
+                                                     make_active=True, make_default=True))
             return
         lead = playback_lead_deg(span.start_deg, span.first_cycle_deg)
         blueprint = build_blueprint(lead_deg=lead, timeline=timeline, **blueprint_options)

@@ -250,7 +250,9 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
         extra["encoder calibration"] = getattr(calibration, "source", "given")
     layout = {"model": model is not None, "training": False, "raw": True,
               "n_cylinders": info.engine.geometry.n_cylinders}
-    viewer = open_viewer(spec, recording_name=path.name, blueprint=build_blueprint(**layout), warn=warn)
+    # a .rrd gets its one blueprint at the end (open_on_first_cycle), a live viewer one now too
+    viewer = open_viewer(spec, recording_name=path.name, warn=warn,
+                         blueprint=None if spec.mode == "save" else build_blueprint(**layout))
     with viewer:
         indicated = (config.cylinders if run_pipeline and config is not None else
                      recording.metadata.get("provenance", {}).get("indicated_cylinders"))
@@ -274,8 +276,8 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
             # scored with the recording's engine
             arrays = reconstruct(model, derived, metadata=info.metadata, engine=info.engine, warn=warn)
             viewer.call(log_reconstruction, **arrays)
-        if getattr(listen, "logger", None) is not None:  # the viewer opens on the first complete cycle
-            viewer.open_on_first_cycle(listen.logger.span, **layout)  # type: ignore[attr-defined]
+        logger = getattr(listen, "logger", None)
+        viewer.open_on_first_cycle(logger.span if logger is not None else None, **layout)
     summary.viewer_errors = list(viewer.errors)
     summary.notes += viewer.notes  # e.g. a server that did not take "follow the newest data"
     return summary

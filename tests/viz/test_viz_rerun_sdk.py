@@ -139,7 +139,7 @@ def expected_tabs(model: bool, training: bool, raw: bool, n_cylinders: int) -> d
 
 
 def check_layout(lay: dict, *, model: bool, training: bool, raw: bool, n_cylinders: int = 3,
-                 window_deg: int = 1440, timeline: str = P.CRANK_ANGLE) -> None:
+                 window_deg: int = 1440, lead_deg: int = 0, timeline: str = P.CRANK_ANGLE) -> None:
     want = expected_tabs(model, training, raw, n_cylinders)
     assert list(lay["tabs"]) == list(want)  # order of the tabs too
     for tab, views in want.items():
@@ -150,12 +150,12 @@ def check_layout(lay: dict, *, model: bool, training: bool, raw: bool, n_cylinde
     assert lay["blueprint_panel"] == lay["selection_panel"] == [2]  # collapsed
     by_name = {v["name"]: v for views in lay["tabs"].values() for v in views}
     for name in ("Crank speed, rad/s", "Cylinder pressures, bar"):  # the crank-angle window
-        assert by_name[name]["ranges"] == {P.CRANK_ANGLE: (-window_deg, 0)}
+        assert by_name[name]["ranges"] == {P.CRANK_ANGLE: (lead_deg - window_deg, lead_deg)}
     everything = (None, None)  # infinite both ways: every cycle at once
     assert by_name["Pmax per cycle, bar"]["ranges"] == {P.CRANK_ANGLE: everything, P.CYCLE: everything,
                                                         P.TIME: everything}
     if raw:
-        assert by_name["Encoder periods, ticks"]["ranges"] == {P.CRANK_ANGLE: (-window_deg, 0)}
+        assert by_name["Encoder periods, ticks"]["ranges"] == {P.CRANK_ANGLE: (lead_deg - window_deg, lead_deg)}
         assert by_name["ADC channels (time timeline)"]["ranges"] == {}
 
 
@@ -282,8 +282,14 @@ def test_view_golden_rrd_reads_back(tmp_path, capsys, golden_expected):
     assert {P.KIN_OMEGA, P.PRESSURE_MERGED, "/raw/adc/p_cyl1_bar"} <= set(schema.entity_paths())
     temporal, static = read_series(reader)
     check_golden_view(temporal, static, golden_expected)
-    # the playback layout: no model, no training tab
-    check_layout(layout(blueprint_entities(reader, blueprint)), model=False, training=False, raw=True)
+    # the playback layout: no model, no training tab; the traces hold the first complete cycle where
+    # the viewer opens the file (the first crank angle logged)
+    angles = {path: cols[P.CRANK_ANGLE] for path, cols in temporal.items() if P.CRANK_ANGLE in cols}
+    start = min(min(a) for a in angles.values())
+    first_cycle = min(angles[P.PRESSURE_MERGED])
+    lead = first_cycle + 720 - start
+    assert 720 < lead <= 1440  # the golden file: its first cycle lies less than a cycle from the start
+    check_layout(layout(blueprint_entities(reader, blueprint)), model=False, training=False, raw=True, lead_deg=lead)
 
 
 # -- 3. the live path, to real rerun servers on 127.0.0.1 ------------------------------------
