@@ -349,7 +349,8 @@ def _live_store(client: rr.Viewer, recording_id: str, wait_s: float) -> Any:
         time.sleep(0.2)
 
 
-def seek_live(url: str, recording_id: str, timeline: str, sequence: int, *, wait_s: float = FOLLOW_WAIT_S) -> str | None:
+def seek_live(url: str, recording_id: str, timeline: str, sequence: int, *,
+              wait_s: float = FOLLOW_WAIT_S) -> str | None:
     """Put the time cursor of the viewer at ``url`` on ``sequence`` of ``timeline``, paused.
 
     Returns ``None`` when done, otherwise why not (never raises).

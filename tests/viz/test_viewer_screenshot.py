@@ -1,0 +1,173 @@
+"""viz: the viewer opens where the data is. `crankpress view FILE -o FILE.rrd`, then `rerun FILE.rrd`
+under a virtual display (Xvfb) with ``--screenshot-to``: the pressure panels hold traces.
+
+A viewer opens a .rrd file with its time cursor at the start of the crank-angle timeline; the trace
+panels must then show the first complete cycle (docs/viewer.md, "Where the viewer opens"). The panels
+are found by the blueprint's fixed shares (columns 1 : 1.2 : 1, the pressure column in the middle,
+halved when the model is shown); they must hold the traces' colours, and the pressure trace more than
+one firing (a window of a few degrees, stretched over the panel, shows none). Skipped where Xvfb or
+the viewer cannot run.
+"""
+
+import contextlib
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.viz.blueprint import CYLINDER_COLORS, MERGED_COLOR, PREDICTED_COLOR, TARGET_COLOR
+from crankpress.viz.stream import rerun_executable
+
+Image = pytest.importorskip("PIL.Image")  # pillow comes with matplotlib (the plot extra)
+
+pytestmark = pytest.mark.slow
+
+WINDOW = "1280x720"
+#: The pressure column inside the "Engine" tab, as fractions of the screenshot (x0, x1, y0, y1): the
+#: middle of the column shares 1 : 1.2 : 1 (x 0.3125..0.6875) right of the legend (bottom left of
+#: each panel), and the panel rows between the tab bar and the time panel (y 0.12..0.74).
+PRESSURE_ALONE = (0.40, 0.67, 0.15, 0.70)
+PRESSURE_ABOVE_MODEL = (0.40, 0.67, 0.15, 0.40)
+MODEL_BELOW_PRESSURE = (0.40, 0.67, 0.47, 0.70)
+#: Pixels of one trace colour a panel with that trace in view holds at least in those boxes (a
+#: cylinder's low-pressure line over a cycle about 350-1100, a peak trace thousands; an empty panel none).
+MIN_TRACE_PIXELS = 150
+
+
+def colour_pixels(image: np.ndarray, box: tuple, colour: tuple, tolerance: int = 60) -> int:
+    """How many pixels in ``box`` (fractions x0, x1, y0, y1) lie within ``tolerance`` (sum of |dRGB|) of ``colour``."""
+    h, w, _ = image.shape
+    x0, x1, y0, y1 = box
+    region = image[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)].astype(int)
+    return int((np.abs(region - np.array(colour)).sum(axis=-1) < tolerance).sum())
+
+
+def trace_peaks(image: np.ndarray, box: tuple, colour: tuple, *, tolerance: int = 60, top: float = 0.3,
+                gap_px: int = 8) -> int:
+    """How many separate runs of columns in ``box`` have ``colour`` in the top ``top`` of the box: the peaks
+    of a pressure trace that reach near the top of its (autoscaled) panel."""
+    h, w, _ = image.shape
+    x0, x1, y0, y1 = box
+    region = image[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)].astype(int)
+    hit = np.abs(region - np.array(colour)).sum(axis=-1) < tolerance
+    columns = np.flatnonzero(hit[:int(top * hit.shape[0])].any(axis=0))
+    return 0 if columns.size == 0 else int(1 + (np.diff(columns) > gap_px).sum())
+
+
+def _free_display() -> int:
+    for n in range(90, 400):
+        if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists():
+            return n
+    pytest.skip("no free X display number in :90..:399")
+
+
+@pytest.fixture(scope="module")
+def display(tmp_path_factory):
+    """A private Xvfb and the environment for a viewer on it (own runtime, config and data homes)."""
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("Xvfb is not installed (apt-get install xvfb mesa-vulkan-drivers)")
+    if rerun_executable() is None:
+        pytest.skip("the `rerun` viewer binary was not found")
+    home = tmp_path_factory.mktemp("display")
+    n = _free_display()
+    log = open(home / "xvfb.log", "wb")
+    proc = subprocess.Popen([xvfb, f":{n}", "-screen", "0", "1280x720x24", "-nolisten", "tcp"],
+                            stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 15
+        while not Path(f"/tmp/.X11-unix/X{n}").exists():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.skip(f"Xvfb :{n} did not start: {(home / 'xvfb.log').read_text(errors='replace')[-300:]}")
+            time.sleep(0.1)
+        runtime = home / "runtime"
+        runtime.mkdir(mode=0o700)
+        env = {k: v for k, v in os.environ.items() if k not in ("WAYLAND_DISPLAY",)}
+        env.update(DISPLAY=f":{n}", XDG_RUNTIME_DIR=str(runtime), XDG_CONFIG_HOME=str(home / "config"),
+                   XDG_DATA_HOME=str(home / "data"), XDG_CACHE_HOME=str(home / "cache"))
+        yield env
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        log.close()
+
+
+def screenshot(env: dict, rrd: Path, png: Path) -> np.ndarray:
+    """``rerun --window-size 1280x720 --screenshot-to PNG RRD`` on the virtual display, as RGB."""
+    try:
+        res = subprocess.run([rerun_executable(), "--window-size", WINDOW, "--screenshot-to", str(png), str(rrd)],
+                             env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=240)
+    except subprocess.TimeoutExpired:
+        pytest.skip("the viewer took over 240 s to take a screenshot here")
+    if res.returncode != 0 or not png.exists():
+        last = (res.stderr.strip().splitlines() or ["(no output)"])[-1]
+        pytest.skip(f"the viewer cannot run on this display (status {res.returncode}): {last[-300:]}")
+    return np.asarray(Image.open(png).convert("RGB"))
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory):
+    """A processed 1000 rpm 10 Nm run (3 cylinders, encoder) and a small model trained on it."""
+    d = tmp_path_factory.mktemp("shots")
+    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=24, seed=3), d / "run.mcap", progress=False)
+    assert main(["process", str(d / "run.mcap"), "-o", str(d / "p.mcap"), "-q"]) == 0
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), "--epochs", "2", "--train-cycles", "10",
+                 "--schedule", "repeat", "--val-cycles", "5", "--gap", "0", "--inputs", "alpha_synth",
+                 "--no-baselines", "-q"]) == 0
+    return d
+
+
+def test_processed_file_with_model_opens_on_traces(display, processed, tmp_path):
+    rrd = tmp_path / "view.rrd"
+    assert main(["view", str(processed / "p.mcap"), "--model", str(processed / "m.json"), "-o", str(rrd)]) == 0
+    image = screenshot(display, rrd, tmp_path / "view.png")
+    pressure = [colour_pixels(image, PRESSURE_ABOVE_MODEL, c) for c in CYLINDER_COLORS[:3]]
+    model = [colour_pixels(image, MODEL_BELOW_PRESSURE, c) for c in (TARGET_COLOR, PREDICTED_COLOR)]
+    assert min(pressure) >= MIN_TRACE_PIXELS, f"'Cylinder pressures' cylinders 1-3: {pressure} pixels"
+    assert trace_peaks(image, PRESSURE_ALONE, MERGED_COLOR) >= 2
+    assert trace_peaks(image, PRESSURE_ABOVE_MODEL, MERGED_COLOR) >= 2  # firings of the merged trace
+    assert min(model) >= MIN_TRACE_PIXELS, f"'Target vs reconstructed' target, reconstructed: {model} pixels"
+    assert trace_peaks(image, MODEL_BELOW_PRESSURE, PREDICTED_COLOR) >= 2
+
+
+def test_predicted_file_opens_on_traces(display, processed, tmp_path):
+    pred = tmp_path / "pred.mcap"
+    assert main(["predict", str(processed / "m.json"), str(processed / "p.mcap"), "-o", str(pred)]) == 0
+    rrd = tmp_path / "pred.rrd"
+    assert main(["view", str(pred), "-o", str(rrd)]) == 0
+    image = screenshot(display, rrd, tmp_path / "pred.png")
+    merged = colour_pixels(image, PRESSURE_ALONE, MERGED_COLOR)
+    assert merged >= MIN_TRACE_PIXELS, f"'Cylinder pressures' of a predicted file: {merged} pixels of the trace"
+    assert trace_peaks(image, PRESSURE_ALONE, MERGED_COLOR) >= 2  # not a few degrees stretched over the panel
+
+
+def test_four_cylinder_tooth_wheel_opens_on_traces(display, tmp_path):
+    """A 36-2-1 tooth wheel on a four-cylinder engine at 1500 rpm: another start of the data, another cycle."""
+    bed = tmp_path / "bed.toml"
+    assert main(["sim-config", "-o", str(bed)]) == 0
+    text = bed.read_text()
+    assert "n_cylinders = 3\n" in text and "firing_tdc_deg = [0.0, 240.0, 480.0]\n" in text
+    bed.write_text(text.replace("n_cylinders = 3\n", "n_cylinders = 4\n")
+                   .replace("firing_tdc_deg = [0.0, 240.0, 480.0]\n", "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n"))
+    raw, proc, rrd = tmp_path / "teeth.mcap", tmp_path / "teeth_p.mcap", tmp_path / "teeth.rrd"
+    assert main(["record", "--source", "sim-teeth", "--config", str(bed), "--rpm", "1500", "--load", "12",
+                 "--cycles", "10", "-o", str(raw), "-q"]) == 0
+    assert main(["process", str(raw), "-o", str(proc), "-q"]) == 0
+    assert main(["view", str(proc), "-o", str(rrd)]) == 0
+    image = screenshot(display, rrd, tmp_path / "teeth.png")
+    pressure = [colour_pixels(image, PRESSURE_ALONE, c) for c in CYLINDER_COLORS[:3]]  # p_cyl1..3 indicated
+    assert min(pressure) >= MIN_TRACE_PIXELS, f"'Cylinder pressures' cylinders 1-3: {pressure} pixels"
+    assert trace_peaks(image, PRESSURE_ALONE, MERGED_COLOR) >= 2
