@@ -13,6 +13,7 @@ import contextlib
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -24,7 +25,7 @@ from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.viz.blueprint import CYLINDER_COLORS, MERGED_COLOR, PREDICTED_COLOR, TARGET_COLOR
-from crankpress.viz.stream import rerun_executable
+from crankpress.viz.stream import port_open, rerun_executable
 
 Image = pytest.importorskip("PIL.Image")  # pillow comes with matplotlib (the plot extra)
 
@@ -40,6 +41,10 @@ MODEL_BELOW_PRESSURE = (0.40, 0.67, 0.47, 0.70)
 #: Pixels of one trace colour a panel with that trace in view holds at least in those boxes (a
 #: cylinder's low-pressure line over a cycle about 350-1100, a peak trace thousands; an empty panel none).
 MIN_TRACE_PIXELS = 150
+#: The same column in a headless viewer's 1920x1080 screenshot (smaller tab and time panels: y 0.09..0.86),
+#: and its "Crank speed" panel (top of the left column, x 0..0.3125).
+LIVE_PRESSURE = (0.40, 0.67, 0.12, 0.84)
+SPEED = (0.02, 0.3125, 0.15, 0.40)
 
 
 def colour_pixels(image: np.ndarray, box: tuple, colour: tuple, tolerance: int = 60) -> int:
@@ -60,6 +65,15 @@ def trace_peaks(image: np.ndarray, box: tuple, colour: tuple, *, tolerance: int 
     hit = np.abs(region - np.array(colour)).sum(axis=-1) < tolerance
     columns = np.flatnonzero(hit[:int(top * hit.shape[0])].any(axis=0))
     return 0 if columns.size == 0 else int(1 + (np.diff(columns) > gap_px).sum())
+
+
+def cursor_columns(image: np.ndarray, box: tuple) -> np.ndarray:
+    """x (fraction of the image) of the columns in ``box`` that are grey over 80 % of its height: the time cursor."""
+    h, w, _ = image.shape
+    x0, x1, y0, y1 = box
+    region = image[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)].astype(int)
+    grey = (region.min(axis=-1) > 120) & (np.ptp(region, axis=-1) < 20)
+    return (np.flatnonzero(grey.mean(axis=0) > 0.8) + int(x0 * w)) / w
 
 
 def _free_display() -> int:
@@ -171,3 +185,71 @@ def test_four_cylinder_tooth_wheel_opens_on_traces(display, tmp_path):
     pressure = [colour_pixels(image, PRESSURE_ALONE, c) for c in CYLINDER_COLORS[:3]]  # p_cyl1..3 indicated
     assert min(pressure) >= MIN_TRACE_PIXELS, f"'Cylinder pressures' cylinders 1-3: {pressure} pixels"
     assert trace_peaks(image, PRESSURE_ALONE, MERGED_COLOR) >= 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def headless_viewer(home: Path):
+    """``rerun --headless`` (a viewer without a window that takes viewer commands) on 127.0.0.1; yields its URL."""
+    port = _free_port()
+    runtime = home / "runtime"
+    runtime.mkdir(mode=0o700)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env.update(XDG_RUNTIME_DIR=str(runtime), XDG_CONFIG_HOME=str(home / "config"), XDG_DATA_HOME=str(home / "data"))
+    log = open(home / "viewer.log", "wb")
+    proc = subprocess.Popen([rerun_executable(), "--headless", "--bind", "127.0.0.1", "--port", str(port)],
+                            env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not port_open("127.0.0.1", port, timeout_s=0.2):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                said = (home / "viewer.log").read_text(errors="replace")[-300:]
+                pytest.skip(f"the headless viewer did not start: {said}")
+            time.sleep(0.2)
+        yield f"rerun+http://127.0.0.1:{port}/proxy"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        log.close()
+
+
+def test_live_viewer_is_put_on_the_first_complete_cycle(processed, tmp_path):
+    """`crankpress view` into a running viewer: the time cursor is put on the first complete cycle, paused."""
+    import rerun as rr
+
+    from crankpress.cli.viewer import view_recording
+    from crankpress.viz.stream import ViewerSpec
+
+    if rerun_executable() is None:
+        pytest.skip("the `rerun` viewer binary was not found")
+    with headless_viewer(tmp_path) as url:
+        summary = view_recording(processed / "p.mcap", ViewerSpec("connect", url))
+        assert summary.viewer_errors == [] and summary.notes == []  # the viewer took the follow and the seek
+        png = tmp_path / "live.png"
+        client = rr.Viewer.connect(url)
+        deadline = time.monotonic() + 30
+        while client.get_state().loading and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)  # the panels' axes settle (they animate to the new range)
+        try:
+            client.save_screenshot(str(png))
+        except Exception as exc:
+            pytest.skip(f"the headless viewer cannot take a screenshot here: {exc}")
+    image = np.asarray(Image.open(png).convert("RGB"))
+    pressure = [colour_pixels(image, LIVE_PRESSURE, c) for c in CYLINDER_COLORS[:3]]
+    assert min(pressure) >= MIN_TRACE_PIXELS, f"'Cylinder pressures' cylinders 1-3: {pressure} pixels"
+    assert trace_peaks(image, LIVE_PRESSURE, MERGED_COLOR) >= 2
+    # the cursor stands on the first cycle's start (600 deg), a fifth into the speed panel's data
+    # (362..1558 deg), not at the newest data on its right edge (x 0.31)
+    cursor = cursor_columns(image, SPEED)
+    assert cursor.size and cursor.max() < 0.6 * SPEED[1], f"time cursor at x {cursor} (speed panel 0..{SPEED[1]})"
