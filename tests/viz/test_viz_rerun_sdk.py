@@ -284,12 +284,17 @@ def test_view_golden_rrd_reads_back(tmp_path, capsys, golden_expected):
     check_golden_view(temporal, static, golden_expected)
     # the playback layout: no model, no training tab; the traces hold the first complete cycle where
     # the viewer opens the file (the first crank angle logged)
+    check_layout(layout(blueprint_entities(reader, blueprint)), model=False, training=False, raw=True,
+                 lead_deg=opening_lead_deg(temporal))
+
+
+def opening_lead_deg(temporal: dict) -> int:
+    """How far the trace windows of a view of the golden file reach ahead of the cursor: from its first
+    crank angle logged to the end of its first complete cycle (the first merged-pressure angle + 720)."""
     angles = {path: cols[P.CRANK_ANGLE] for path, cols in temporal.items() if P.CRANK_ANGLE in cols}
-    start = min(min(a) for a in angles.values())
-    first_cycle = min(angles[P.PRESSURE_MERGED])
-    lead = first_cycle + 720 - start
+    lead = min(angles[P.PRESSURE_MERGED]) + 720 - min(min(a) for a in angles.values())
     assert 720 < lead <= 1440  # the golden file: its first cycle lies less than a cycle from the start
-    check_layout(layout(blueprint_entities(reader, blueprint)), model=False, training=False, raw=True, lead_deg=lead)
+    return lead
 
 
 # -- 3. the live path, to real rerun servers on 127.0.0.1 ------------------------------------
@@ -349,12 +354,18 @@ def test_view_connect_streams_to_a_rerun_server(tmp_path, capsys, golden_expecte
         warnings.simplefilter("ignore")  # a stream saved by the server has no footer
         reader = RrdReader(saved)
         [recording] = reader.recordings()
-        [blueprint] = reader.blueprints()
+        lays = [layout(blueprint_entities(reader, b)) for b in reader.blueprints()]
         temporal, static = read_series(reader)
-        ents = blueprint_entities(reader, blueprint)
     assert recording.application_id == APPLICATION_ID
     check_golden_view(temporal, static, golden_expected, adc_stride=50)
-    check_layout(layout(ents), model=False, training=False, raw=True)
+    # a live viewer gets the live layout at once and the playback one after the data
+    assert len(lays) == 2
+    leads = [lay["tabs"]["Engine"][0]["ranges"][P.CRANK_ANGLE][1] for lay in lays]
+    assert sorted(leads) == [0, opening_lead_deg(temporal)]
+    for lay, lead in zip(lays, leads, strict=True):
+        check_layout(lay, model=False, training=False, raw=True, lead_deg=lead)
+    out_lines = out.out.splitlines()
+    assert any("did not take the request to show crank angle" in line for line in out_lines), out.out
 
 
 def test_follow_request_to_a_proxy_is_only_a_note(tmp_path):
