@@ -333,8 +333,7 @@ def follow_live(url: str, recording_id: str, timeline: str | None = None, *,
             return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
         client.set_time(timeline, play_state="following", recording=store)
     except Exception as exc:  # a proxy or an older viewer: nothing logged is affected
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return f"the viewer at {url} did not take the request to follow the newest data ({first})"
+        return f"the viewer at {url} did not take the request to follow the newest data ({_first_line(exc)})"
     return None
 
 
@@ -362,9 +361,13 @@ def seek_live(url: str, recording_id: str, timeline: str, sequence: int, *,
             return f"the viewer at {url} did not show recording {recording_id} within {wait_s:g} s"
         client.set_time(timeline, sequence=int(sequence), play_state="paused", recording=store)
     except Exception as exc:  # a proxy or an older viewer: nothing logged is affected
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return f"the viewer at {url} did not take the request to show crank angle {sequence} ({first})"
+        return f"the viewer at {url} did not take the request to show {timeline} {sequence} ({_first_line(exc)})"
     return None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _start_follower(viewer: Viewer, url: str, recording_id: str, timeline: str | None) -> None:

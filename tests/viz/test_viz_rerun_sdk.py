@@ -365,7 +365,7 @@ def test_view_connect_streams_to_a_rerun_server(tmp_path, capsys, golden_expecte
     for lay, lead in zip(lays, leads, strict=True):
         check_layout(lay, model=False, training=False, raw=True, lead_deg=lead)
     out_lines = out.out.splitlines()
-    assert any("did not take the request to show crank angle" in line for line in out_lines), out.out
+    assert any("did not take the request to show crank_angle" in line for line in out_lines), out.out
 
 
 def test_follow_request_to_a_proxy_is_only_a_note(tmp_path):
