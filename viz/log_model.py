@@ -11,11 +11,12 @@ import numpy as np
 import rerun as rr
 from numpy.typing import ArrayLike
 
+from .. import conventions
 from . import paths as P
 from .log_blocks import Styler, send_scalars, whole_degrees
 
-#: Angle of one engine cycle, deg: cycle k's samples go to crank_angle 720 k + theta.
-CYCLE_DEG = 720
+#: Angle of one engine cycle, deg (``conventions.CYCLE_DEG``): cycle k's samples go to crank_angle 720 k + theta.
+CYCLE_DEG = int(conventions.CYCLE_DEG)
 
 
 def _vector(name: str, x: ArrayLike, n: int | None = None) -> np.ndarray:
