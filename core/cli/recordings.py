@@ -227,52 +227,103 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
             "each of its messages once; what was found is listed with its byte offset and recover "
             "exits with status 1. With --split every recording found is written, the first to "
             "OUTPUT, the next ones to OUTPUT's name with .2, .3, ... before its suffix "
-            "(fixed.mcap, fixed.2.mcap, ...), and the exit status is 0."
+            "(fixed.mcap, fixed.2.mcap, ...), and the exit status is 0.\n\n"
+            "FILE may name the recording that was never finished: when NAME.mcap does not exist, "
+            "recover reads what the interrupted recording left beside it, NAME.mcap.<token>.partial "
+            "(killed outright: kill -9, power loss) or NAME.incomplete.mcap (Ctrl-C), and says which; "
+            "of several, the newest, naming the others."
         ),
         epilog=("examples:\n  crankpress recover recordings/crashed.mcap -o recordings/crashed_fixed.mcap\n"
                 "  crankpress recover joined.mcap -o parts.mcap --split    # parts.mcap, parts.2.mcap, ..."),
     )
-    add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
+    add_input(p, "file", expects="a .mcap recording", action=_FindLeftover,
+              help="the interrupted recording, or the name it was recorded to (NAME.mcap: its .partial file)")
     add_write_options(p, "new output file (the first recording found)", required=True, quiet=False)
     p.add_argument("--split", action="store_true",
                    help="write each further recording found in the file beside OUTPUT, numbered before its "
                         "suffix (-o fixed.mcap: fixed.2.mcap, fixed.3.mcap, ...)")
 
 
+class _FindLeftover(argparse.Action):
+    """The file argument of recover: a NAME.mcap that does not exist is replaced by the newest
+    file an interrupted recording to it left (:func:`crankpress.recording.recover.leftovers`);
+    ``named`` keeps the name given and ``leftovers`` every such file found (newest first)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        from pathlib import Path
+
+        from ..recording.recover import leftovers
+
+        named = Path(values)
+        found = [] if named.exists() else leftovers(named)
+        namespace.named, namespace.leftovers = named, found
+        setattr(namespace, self.dest, found[0] if found else named)
+
+
+def _say(text: str, indent: str = "") -> None:
+    """Print ``text`` wrapped to the widest line a command prints, further lines indented by two more
+    spaces (a file name is never broken)."""
+    import textwrap
+
+    from ..wording import MAX_LINE_CHARS
+
+    print(textwrap.fill(text, MAX_LINE_CHARS, initial_indent=indent, subsequent_indent=indent + "  ",
+                        break_long_words=False, break_on_hyphens=False))
+
+
+def _say_leftover(args: argparse.Namespace) -> None:
+    """Which file recover reads when FILE named a recording that was never finished."""
+    import time
+
+    found = getattr(args, "leftovers", [])
+    if not found:
+        return
+    what = ("left by a recording ended by Ctrl-C or a signal" if found[0].name.endswith(".mcap")
+            else "left by a recording that was killed (kill -9, power loss)")
+    _say(f"{args.named}: no such file; reading {found[0]}, {what}")
+    if len(found) > 1:
+        _say(f"the newest of {len(found)} such files beside it; to recover another, name it:", indent="  ")
+        for p in found:
+            written = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(p.stat().st_mtime))
+            print(f"    {p}  ({p.stat().st_size / 1e6:.1f} MB, last written {written})")
+
+
 def run_recover(args: argparse.Namespace) -> int:
     import sys
 
     from ..recording.recover import recover, split_path
+    from ..wording import plural
 
+    _say_leftover(args)
     report = recover(args.file, args.output, overwrite=args.overwrite, split=args.split)
     several = len(report.recordings) > 1
     if report.not_one_recording:
         state = f"holds {len(report.recordings)} recordings" if several else "holds repeated data"
     else:
-        state = "was already complete" if report.was_complete else "was cut off or damaged"
+        state = ("was already complete" if report.was_complete else
+                 "was cut off" if report.only_cut_off else "was cut off or damaged")
     print(f"{args.file} {state}; wrote {args.output}" + (" (the first recording)" if several else ""))
+    for line in report.in_words():
+        _say(line, indent="  ")
     kept = len(report.chunks) - len(report.dropped_chunks)
-    chunks = (f"{report.recordings[0].chunks} chunks; {kept} of {len(report.chunks)} chunks in the file intact"
-              if report.not_one_recording else f"{kept} of {len(report.chunks)} chunks")
-    print(f"  kept {report.messages} messages ({chunks}) up to log time "
-          f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
-          f"{report.attachments} attachments")
-    for c in report.dropped_chunks:
-        print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
-    for d in report.damage:
-        print(f"  damaged {d}")
+    chunks = (f"{plural(report.recordings[0].chunks, 'chunk')}; {kept} of {len(report.chunks)} chunks in the "
+              "file intact" if report.not_one_recording else f"{kept} of {plural(len(report.chunks), 'chunk')}")
+    print(f"  kept {plural(report.messages, 'message')} ({chunks}) up to log time {report.last_time_ns / 1e9:.3f} s")
+    print(f"  and {plural(report.metadata, 'metadata record')}, {plural(report.attachments, 'attachment')}")
     if report.orphan_messages:
-        print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
+        print(f"  dropped {plural(report.orphan_messages, 'message')} whose channel definition was lost")
     for f in report.findings:
         print(f"  found at {f}")
     if report.repeated_messages:
-        print(f"  left out {report.repeated_messages} repeated messages (each message is kept once)")
+        print(f"  left out {plural(report.repeated_messages, 'repeated message')} (each message is kept once)")
     for r in report.recordings[1:]:
         where = f"wrote {r.output}" if r.output is not None else (
             "not written: its description (the 'crankpress' metadata record) is not there"
             if args.split else "not written")
-        print(f"  recording {r.number} from byte {r.start}: {r.messages} messages, {r.metadata} metadata records, "
-              f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}")
+        print(f"  recording {r.number} from byte {r.start}: {plural(r.messages, 'message')}, "
+              f"{plural(r.metadata, 'metadata record')}, log time {(r.first_time_ns or 0) / 1e9:.3f}-"
+              f"{r.last_time_ns / 1e9:.3f} s; {where}")
     if not report.not_one_recording:
         return 0
     if not args.split:

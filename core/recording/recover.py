@@ -17,20 +17,29 @@ cylinder by cylinder), so only a sequence number that goes back counts, and the 
 on both sides are reported with it. Each new recording found starts a
 :class:`FoundRecording`; the first one is written to ``dst`` with each of its messages
 exactly once, and with ``split`` every further one to its own file (:func:`split_path`).
+:meth:`RecoveryReport.in_words` says what was found in plain words (where the file was cut
+off, which chunks were lost and how much data was kept).
+
+:func:`leftovers` finds what an interrupted recording to ``NAME.mcap`` leaves beside it
+when ``NAME.mcap`` itself was never written: ``NAME.mcap.<token>.partial`` (killed outright:
+``kill -9``, power loss) and ``NAME.incomplete.mcap`` (Ctrl-C, SIGTERM).
 """
 
 from __future__ import annotations
 
+import re
 import zlib
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from mcap.opcode import Opcode
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
-from .output import atomic_output, check_output
+from ..wording import plural, seconds
+from .output import _name_max, atomic_output, check_output, incomplete_path, temp_name
 from .reader import RecordingError
 from .recorder import PROFILE, ROOT_METADATA
 from .scan import ChunkReport, Damage, ScanResult, iter_chunk_records, scan
@@ -73,6 +82,19 @@ class FoundRecording:
 
 
 @dataclass(frozen=True)
+class CutOff:
+    """Where a file that was cut off while it was being written ends."""
+
+    at: int  #: byte offset of the unfinished record (the file's size when it ends between records)
+    size: int  #: the file's size in bytes
+    chunk: bool  #: the unfinished record is a chunk
+
+    @property
+    def unfinished_bytes(self) -> int:
+        return self.size - self.at
+
+
+@dataclass(frozen=True)
 class RecoveryReport:
     """What :func:`recover` kept, and per chunk what was dropped and why.
 
@@ -92,10 +114,61 @@ class RecoveryReport:
     recordings: list[FoundRecording] = field(default_factory=list)
     findings: list[Finding] = field(default_factory=list)
     repeated_messages: int = 0  #: messages found again and not kept twice
+    #: where the file ends unfinished (None: it has its footer, or its end is damaged otherwise)
+    cut_off: CutOff | None = None
+    first_time_ns: int | None = None  #: log time of the first message written to ``dst``
+
+    @property
+    def kept_duration_s(self) -> float:
+        """Seconds of data written to ``dst``: from its first to its last message's log time."""
+        return 0.0 if self.first_time_ns is None else (self.last_time_ns - self.first_time_ns) / 1e9
+
+    def in_words(self) -> list[str]:
+        """What recover found and kept, one finding an item, in plain words (no byte range
+        without what it means); unwrapped: the caller fits them to its lines."""
+        lines = []
+        for c in self.dropped_chunks:
+            span = (f"log time {c.message_start_time / 1e9:.3f}-{c.message_end_time / 1e9:.3f} s"
+                    if c.message_end_time else "its log time unknown")
+            lines.append(f"a damaged chunk (bytes {c.offset}-{c.end}, {span}) was left out: {c.reason}; "
+                         "the chunks after it are kept")
+        in_chunks = [(c.offset, c.end) for c in self.dropped_chunks]
+        cut = self.cut_off
+        for d in self.damage:
+            if cut is not None and d.end == cut.size and d.start >= cut.at:
+                continue
+            if any(lo <= d.start < hi for lo, hi in in_chunks):
+                continue
+            lines.append(f"bytes {d.start}-{d.end} ({d.end - d.start} B) could not be read: {d.reason}; "
+                         "what follows them is kept")
+        kept = f"{seconds(self.kept_duration_s)} of data" if self.messages else "no message"
+        if cut is not None:
+            if cut.unfinished_bytes == 0:
+                lines.append("the file ends after its last complete chunk, without the summary and footer "
+                             f"that a finished recording ends with (cut off while recording); all of it, {kept}, "
+                             "is kept")
+            else:
+                what = "an unfinished chunk" if cut.chunk else "an unfinished record"
+                lines.append(f"the file ends {cut.unfinished_bytes} B into {what} (cut off while writing it); "
+                             f"everything up to the last complete chunk, {kept}, is kept")
+        elif self.was_complete:
+            lines.append(f"the file was finished and undamaged; all of it, {kept}, is kept")
+        elif self.not_one_recording:
+            lines.append(f"the first recording, {kept}, is kept")
+        else:
+            lines.append(f"the rest, {kept}, is kept")
+        return lines
 
     @property
     def dropped_chunks(self) -> list[ChunkReport]:
         return [c for c in self.chunks if not c.kept]
+
+    @property
+    def only_cut_off(self) -> bool:
+        """The source is one recording that was cut off while being written, and nothing else is wrong."""
+        cut = self.cut_off
+        return (cut is not None and not self.findings and not self.dropped_chunks
+                and all(d.end == cut.size and d.start >= cut.at for d in self.damage))
 
     @property
     def not_one_recording(self) -> bool:
@@ -106,6 +179,49 @@ class RecoveryReport:
     def unwritten(self) -> list[FoundRecording]:
         """Recordings found but not written (all but the first without ``split``; any without a description)."""
         return [r for r in self.recordings if r.output is None]
+
+
+def leftovers(path: str | Path) -> list[Path]:
+    """What interrupted recordings to ``path`` left beside it, newest first: the temporary
+    file of one killed outright (``NAME.<token>.partial``, :func:`~.output.temp_name`) and the
+    file of one ended by Ctrl-C or SIGTERM (``NAME.incomplete.mcap``,
+    :func:`~.output.incomplete_path`, or ``NAME.incomplete.<n>.mcap`` when that name was taken).
+    Empty when there are none (or ``path``'s folder does not exist)."""
+    path = Path(path)
+    folder = path.parent
+    kept = incomplete_path(path)
+    numbered = re.compile(re.escape(kept.stem) + r"\.\d+" + re.escape(kept.suffix))  # AtomicOutput.abort's
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return []
+    name_max = _name_max(folder)
+    found = []
+    for entry in entries:
+        name = entry.name
+        if name.endswith(".partial"):
+            token = name[:-len(".partial")].rpartition(".")[2]
+            match = name == temp_name(path.name, token, hidden=False, name_max=name_max)
+        else:
+            match = name == kept.name or numbered.fullmatch(name) is not None
+        if match and entry.is_file():
+            found.append(entry)
+    return sorted(found, key=lambda p: (p.stat().st_mtime_ns, p.name), reverse=True)
+
+
+def _cut_off(res: ScanResult) -> CutOff | None:
+    """Where the file ends unfinished: a damaged range that runs to the end of a file without
+    a footer, starting at an unfinished record (or of 0 B: it ends between records)."""
+    if res.parts[-1].footer is not None or not res.damage or res.damage[-1].end != res.size:
+        return None
+    d = res.damage[-1]
+    dropped_at_end = [c for c in res.dropped_chunks if c.offset == d.start]
+    if dropped_at_end and dropped_at_end[0].end <= res.size:  # a whole chunk that fails: damage, not a cut
+        return None
+    with open(res.path, "rb") as f:
+        f.seek(d.start)
+        opcode = f.read(1)
+    return CutOff(at=d.start, size=res.size, chunk=opcode == bytes([Opcode.CHUNK]))
 
 
 def split_path(dst: str | Path, number: int) -> Path:
@@ -405,4 +521,5 @@ def recover(src: str | Path, dst: str | Path, *, overwrite: bool = False, split:
         bytes_in=res.size, was_complete=res.complete and not res.damaged and not findings,
         chunks=list(res.chunks), damage=list(res.damage),
         recordings=[x.found for x in recordings], findings=findings, repeated_messages=repeated,
+        cut_off=_cut_off(res), first_time_ns=first.first_time_ns,
     )

@@ -8,6 +8,7 @@ faked), and every chunk the damage did not touch must be kept (nothing lost).
 
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -169,7 +170,9 @@ def test_flipped_payload_byte_drops_only_that_chunk(sim, tmp_path, capsys, which
     assert "CRC mismatch" in report.dropped_chunks[0].reason
     capsys.readouterr()
     assert main(["recover", str(bad), "-o", str(tmp_path / "cli.mcap")]) == 0
-    assert f"dropped chunk at bytes {victim[0]}-{victim[1]}: CRC mismatch" in capsys.readouterr().out
+    said = " ".join(capsys.readouterr().out.split())  # the lines wrapped to fit, joined
+    assert re.search(rf"a damaged chunk \(bytes {victim[0]}-{victim[1]}, log time [\d.]+-[\d.]+ s\) was left out: "
+                     r"CRC mismatch .*; the chunks after it are kept", said), said
     check = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "mcap", "check",
                             str(tmp_path / "cli.mcap")], capture_output=True, text=True)
     assert check.returncode == 0, check.stdout + check.stderr
