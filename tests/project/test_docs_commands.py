@@ -1,77 +1,23 @@
-"""Every `crankpress ...` command in the README, docs/tutorial.md and the walk-through of
-docs/importing.md runs as written.
+"""Every `crankpress ...` command of the walk-through of docs/importing.md runs as written.
 
-The commands are taken from the documents' ``sh`` code blocks and run in order in a
-fresh working folder (``make demo`` / ``make test`` are what .ci/run runs). Input files
-that stand for the user's own data (a TDMS file, a CAN log, a crashed recording) are made
-first from the simulator.
+The commands are taken from the document's ``sh`` code blocks and run in order in a fresh
+working folder, on stand-ins for its four recordings made from the simulator. The README's
+tour and the tutorial are run, once each, by tests/test_newcomer.py.
 """
 
 import re
 import shlex
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def commands(doc: Path) -> list[str]:
-    """`crankpress` lines of the sh code blocks of a markdown file (comments stripped)."""
-    out = []
-    for block in re.findall(r"```sh\n(.*?)```", doc.read_text(), re.S):
-        for line in block.splitlines():
-            line = line.split("#", 1)[0].strip()
-            if line.startswith("crankpress "):
-                out.append(line)
-    return out
+from helpers.doc_commands import ROOT, commands
 
 
-def run(cmd: str, cwd: Path) -> subprocess.CompletedProcess:
+def run(cmd: str, cwd) -> subprocess.CompletedProcess:
     args = shlex.split(cmd)
     return subprocess.run([sys.executable, "-m", "crankpress", *args[1:]], cwd=cwd, capture_output=True,
                           text=True, timeout=900)
-
-
-def make_user_files(work: Path) -> None:
-    """Stand-ins for data a user brings: TDMS + map, a CAN log, a crashed recording."""
-    import can
-    from helpers.can_logs import ecu
-    from helpers.tdms import _write_tdms
-
-    from crankpress.acquire.capture import record
-    from crankpress.acquire.sim.config import SimConfig
-    from crankpress.acquire.sim.testbed import SimTestBed
-    from crankpress.recording.reader import open_recording
-
-    rec_dir = work / "recordings"
-    rec_dir.mkdir(exist_ok=True)
-    src = rec_dir / "_tdms_source.mcap"
-    record(SimTestBed(SimConfig().replace(adc={"sample_rate_hz": 20e3}), cycles=6, seed=1), src, progress=False)
-    _write_tdms(rec_dir / "bed_run.tdms", open_recording(src))
-    tutorial = (ROOT / "docs" / "tutorial.md").read_text()
-    (rec_dir / "bed_map.toml").write_text(re.search(r"```toml\n(.*?)```", tutorial, re.S).group(1))
-    writer = can.BLFWriter(str(rec_dir / "vehicle.blf"))
-    for m in ecu(False).frames():
-        writer.on_message_received(m)
-    writer.stop()
-    full = rec_dir / "_full.mcap"
-    record(SimTestBed(cycles=30, seed=2), full, progress=False)
-    data = full.read_bytes()
-    (rec_dir / "crashed.mcap").write_bytes(data[: len(data) * 2 // 3])
-
-
-@pytest.mark.parametrize("doc", ["README.md", "docs/tutorial.md"])
-@pytest.mark.slow
-def test_documented_commands_run(tmp_path, doc):
-    cmds = commands(ROOT / doc)
-    assert len(cmds) >= (6 if doc == "README.md" else 14)
-    make_user_files(tmp_path)
-    for cmd in cmds:
-        out = run(cmd, tmp_path)
-        assert out.returncode == 0, f"{doc}: `{cmd}` failed:\n{out.stdout[-1500:]}\n{out.stderr[-3000:]}"
 
 
 @pytest.mark.slow
