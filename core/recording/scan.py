@@ -120,6 +120,8 @@ class Damage:
     reason: str
 
     def __str__(self) -> str:
+        if self.end == self.start:  # nothing unreadable: something missing at this byte
+            return f"at byte {self.start}: {self.reason}"
         return f"bytes {self.start}-{self.end} ({self.end - self.start} B): {self.reason}"
 
 
@@ -540,7 +542,8 @@ def _walk(buf: Buffer, res: ScanResult) -> None:
         pos = end
     last = res.parts[-1]
     if last.footer is None and not (res.damage and res.damage[-1].end == size):
-        res.damage.append(Damage(size, size, f"the file ends at byte {size} without a footer: cut off"))
+        res.damage.append(Damage(size, size, ("the file ends here, without the summary and footer that a finished "
+                                             "recording ends with: cut off")))
     for part in res.parts:
         _check_summary(buf, res, part)
         _check_indexed_chunks(res, part)
