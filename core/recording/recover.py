@@ -38,7 +38,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
-from ..wording import plural, seconds
+from ..wording import seconds
 from .output import _name_max, atomic_output, check_output, incomplete_path, temp_name
 from .reader import RecordingError
 from .recorder import PROFILE, ROOT_METADATA
@@ -141,8 +141,10 @@ class RecoveryReport:
                 continue
             lines.append(f"bytes {d.start}-{d.end} ({d.end - d.start} B) could not be read: {d.reason}; "
                          "what follows them is kept")
-        kept = f"{seconds(self.kept_duration_s)} of data" if self.messages else "no message"
-        if cut is not None:
+        kept = f"{seconds(self.kept_duration_s)} of data"
+        if not self.messages:
+            lines.append("no complete chunk survived: only the recording's description (its metadata) is kept")
+        elif cut is not None:
             if cut.unfinished_bytes == 0:
                 lines.append("the file ends after its last complete chunk, without the summary and footer "
                              f"that a finished recording ends with (cut off while recording); all of it, {kept}, "

@@ -192,3 +192,24 @@ def test_kill_9_during_record_then_recover_the_name_it_was_recorded_to(tmp_path)
     rec = open_recording(tmp_path / "y.mcap")
     assert rec.complete and rec.metadata["test_point"]["speed_rpm"] == 1700.0
     assert {t.topic for t in rec.topics()} >= {"/raw/encoder/deg", "/raw/adc"}
+
+
+def test_a_file_cut_inside_its_first_chunk_keeps_only_the_description(full, tmp_path, capsys):
+    src, chunks = full
+    cut = tmp_path / "early.mcap"
+    cut.write_bytes(src.read_bytes()[:chunks[0].offset + 100])
+    assert main(["recover", str(cut), "-o", str(tmp_path / "fixed.mcap")]) == 0
+    said = _said(capsys)
+    assert "no complete chunk survived: only the recording's description (its metadata) is kept" in said, said
+    assert "kept 0 messages (0 of 0 chunks)" in said
+    assert open_recording(tmp_path / "fixed.mcap").metadata["test_point"]["speed_rpm"] == 1300.0
+
+
+def test_a_file_cut_inside_a_message_index_is_cut_in_an_unfinished_record(full, tmp_path):
+    src, chunks = full
+    cut = tmp_path / "index.mcap"
+    cut.write_bytes(src.read_bytes()[:chunks[1].end + 5])  # 5 B into the message index after chunk 2
+    report = recover(cut, tmp_path / "fixed.mcap")
+    assert report.cut_off is not None and not report.cut_off.chunk and report.cut_off.unfinished_bytes == 5
+    assert report.messages == chunks[0].messages + chunks[1].messages
+    assert report.in_words()[-1].startswith("the file ends 5 B into an unfinished record (cut off while writing it)")
