@@ -50,7 +50,7 @@ from crankpress.documents import loads_json
 from crankpress.model.estimator import EstimatorKind, key_of, label_of
 from crankpress.model.narx import NarxConfig, NarxModel, Scaling
 from crankpress.plausibility import PRESSURE_LIMIT_BAR
-from crankpress.recording.output import atomic_outputs
+from crankpress.recording.output import OutputKind, atomic_outputs
 
 if TYPE_CHECKING:
     from crankpress.model.estimator import Estimator
@@ -103,7 +103,7 @@ def _write_files(files: dict[Path, bytes], inputs: Inputs = (), overwrite: bool 
     (:func:`crankpress.recording.output.atomic_outputs`; none of them may be one of ``inputs``)."""
     paths = list(files)
     given = [p for p in inputs if p is not None]  # check_output skips None
-    with atomic_outputs(paths, inputs=given, overwrite=overwrite, what="a model file") as temps:
+    with atomic_outputs(paths, inputs=given, overwrite=overwrite, what=OutputKind.MODEL) as temps:
         for tmp, path in zip(temps, paths, strict=True):
             tmp.write_bytes(files[path])
 

@@ -148,9 +148,9 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     ``out_path`` is written atomically and must be neither input (:mod:`crankpress.recording.output`).
     """
     from ..process.dataset import load_cycles
-    from ..recording.output import check_output
+    from ..recording.output import OutputKind, check_output
 
-    check_output(out_path, inputs=(model_path, processed_path), overwrite=overwrite, what="a recording")
+    check_output(out_path, inputs=(model_path, processed_path), overwrite=overwrite, what=OutputKind.RECORDING)
 
     bundle = load_bundle(model_path)
     cs = load_cycles(processed_path)

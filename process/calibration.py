@@ -75,9 +75,11 @@ def table_to_json(table: LearnedTable, kind: str, version: int, array_field: str
     return json.dumps({"kind": kind, "version": version, **d}, indent=1)
 
 
-def save_new(path: str | Path, text: str, what: str, inputs: Iterable[str | Path] = ()) -> None:
-    """Write a calibration file atomically; never over an existing one nor over one of ``inputs``."""
-    with atomic_output(path, inputs=inputs, what=f"a {what}") as tmp:
+def save_new(path: str | Path, text: str, what: str, inputs: Iterable[str | Path] = (),
+             overwrite: bool = False) -> None:
+    """Write a calibration file atomically; never over one of ``inputs``, nor over an existing
+    file without ``overwrite``."""
+    with atomic_output(path, inputs=inputs, overwrite=overwrite, what=f"a {what} table") as tmp:
         tmp.write_text(text)
 
 
@@ -175,9 +177,10 @@ class EncoderCalibration(LearnedTable):
     def to_json(self) -> str:
         return table_to_json(self, CALIBRATION_KIND, CALIBRATION_VERSION, "mark_deg")
 
-    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = ()) -> None:
-        """Write the table as JSON (never a pickle); refuses to overwrite, or to write over ``inputs``."""
-        save_new(path, self.to_json(), "calibration", inputs)
+    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False) -> None:
+        """Write the table as JSON (never a pickle); refuses to write over ``inputs``, or over an
+        existing file without ``overwrite``."""
+        save_new(path, self.to_json(), "calibration", inputs, overwrite)
 
     @classmethod
     def load(cls, path: str | Path, *, ppr: int | None = None) -> EncoderCalibration:

@@ -23,7 +23,7 @@ from ..conventions import rad_s_to_rpm, revolutions_per_time_rpm
 from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo, RecordingKind
-from ..recording.output import check_output
+from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
 from .calibration import EncoderCalibration
 from .cam import cam_from_metadata
@@ -229,7 +229,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
         the file): a warning in the summary when they disagree.
     """
     src, dst = Path(src), Path(dst)
-    check_output(dst, inputs=(src,), overwrite=overwrite, what="a recording")
+    check_output(dst, inputs=(src,), overwrite=overwrite, what=OutputKind.RECORDING)
     rec = open_recording(src)
     info = info if info is not None else RecordingInfo.from_recording(rec)
     raw = raw_topics(info)

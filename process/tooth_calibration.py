@@ -107,9 +107,10 @@ class ToothCalibration(LearnedTable):
         d.pop("pattern")
         return json.dumps(d, indent=1)
 
-    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = ()) -> None:
-        """Write the table as JSON; refuses to overwrite, or to write over ``inputs``."""
-        save_new(path, self.to_json(), "tooth calibration", inputs)
+    def save(self, path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False) -> None:
+        """Write the table as JSON; refuses to write over ``inputs``, or over an existing file
+        without ``overwrite``."""
+        save_new(path, self.to_json(), "tooth calibration", inputs, overwrite)
 
     @classmethod
     def from_json(cls, text: str, origin: str = "tooth calibration") -> ToothCalibration:

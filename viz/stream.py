@@ -362,11 +362,11 @@ def open_viewer(spec: ViewerSpec, *, application_id: str = APPLICATION_ID, recor
     url = None
     try:
         if spec.mode == "save":
-            from ..recording.output import AtomicOutput
+            from ..recording.output import AtomicOutput, OutputKind
 
             if spec.target is None:
                 raise ValueError("--viewer save needs a file name, e.g. --viewer save run.rrd")
-            output = AtomicOutput(spec.target, overwrite=spec.overwrite, what="a viewer file")
+            output = AtomicOutput(spec.target, overwrite=spec.overwrite, what=OutputKind.RERUN)
             if not output.path.parent.is_dir():  # a viewer never makes folders
                 raise FileNotFoundError(f"folder {output.path.parent} does not exist")
             rec.save(str(output.begin()))

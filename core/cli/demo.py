@@ -275,9 +275,9 @@ def run_demo(args: argparse.Namespace) -> int:
               "lagged inverse (a linear map of speed, acceleration and earlier accelerations)")
         results["multi"] = _multi_stage(args, out, grid, grid_data, m_epochs, bundle, points[0])
 
-    from ..recording.output import atomic_output
+    from ..recording.output import OutputKind, atomic_output
 
-    with atomic_output(out / "results.json", overwrite=True, what="the demo's results") as tmp:
+    with atomic_output(out / "results.json", overwrite=True, what=OutputKind.RESULTS) as tmp:
         tmp.write_text(json.dumps(results, indent=1))
 
     print(f"\n== {n_steps}/{n_steps} view")

@@ -158,7 +158,7 @@ def add_engine_config(sub: argparse._SubParsersAction) -> None:
         epilog="example:\n  crankpress engine-config -o engine.toml\n"
                "  crankpress process run.mcap --engine engine.toml -o run_processed.mcap",
     )
-    add_output(p, "output .toml (default: print)")
+    add_output(p, "output .toml (default: print it, to read or to redirect; no file is written unasked)")
     add_overwrite(p)
 
 
@@ -169,10 +169,10 @@ def run_engine_config(args: argparse.Namespace) -> int:
     if args.output is None:
         print(text, end="")
         return 0
-    from ..recording.output import atomic_output, check_output
+    from ..recording.output import OutputKind, atomic_output, check_output
 
-    check_output(args.output, overwrite=args.overwrite, what="an engine description")
-    with atomic_output(args.output, overwrite=args.overwrite, what="an engine description") as tmp:
+    check_output(args.output, overwrite=args.overwrite, what=OutputKind.ENGINE)
+    with atomic_output(args.output, overwrite=args.overwrite, what=OutputKind.ENGINE) as tmp:
         tmp.write_text(text)
     print(f"wrote {args.output}")
     return 0

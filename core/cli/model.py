@@ -20,8 +20,10 @@ from .options import (
     add_input,
     add_inputs,
     add_output,
+    add_overwrite,
     add_quiet,
     add_write_options,
+    beside_input,
 )
 
 if TYPE_CHECKING:
@@ -97,7 +99,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     add_inputs(p, "files", expects="a processed .mcap recording",
                help="processed recordings (from `crankpress process`), each one operating point; several "
                     "files or a quoted glob pattern train one model across them")
-    add_output(p, "model stem (writes STEM.json, STEM.npz, ...)", required=True)
+    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; default: beside the first recording, "
+                  f"x.mcap -> {default_output_stem(Path('x.mcap')).as_posix()}.json, ...)")
+    add_overwrite(p)
     p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
                    help="with three or more recordings: one of them that is not trained on; its first "
                         "--val-cycles cycles join the validation cycles that choose the epoch (default: none)")
@@ -230,22 +234,33 @@ def check_training_cost(args: argparse.Namespace) -> None:
         print(f"note: {sizes}: the training will take about {seconds / 3600:.1f} h")
 
 
+#: The default names' tags: ``x.mcap`` -> model ``x_model.json`` (train), ``x_pred.mcap`` (predict).
+MODEL_TAG = "_model"
+
+
+def default_output_stem(first: Path) -> Path:
+    """``train``'s default model stem: beside its first recording, ``x.mcap`` -> ``x_model``
+    (the bundle's main file ``x_model.json``)."""
+    from ..recording.output import OutputKind, default_output
+
+    return default_output(first, OutputKind.MODEL, MODEL_TAG).with_suffix("")
+
+
 def run_train(args: argparse.Namespace) -> int:
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
     from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
     from ..process.dataset import load_cycles
-    from ..recording.output import check_output
+    from ..recording.output import OutputKind, check_output
 
     files = list(args.files)
     check_distinct(files)
     check_training_cost(args)
     settings = train_settings(args)
+    if args.output is None:
+        args.output = default_output_stem(files[0])
     for path in bundle_paths(args.output):
-        try:
-            check_output(path, inputs=tuple(files), what="a model")
-        except FileExistsError:
-            raise FileExistsError(f"{path} exists; choose another -o stem") from None
+        check_output(path, inputs=tuple(files), overwrite=args.overwrite, what=OutputKind.MODEL)
     from ..recording.output import declare_output
     from .viewer import check_viewer_save
 
@@ -262,7 +277,7 @@ def run_train(args: argparse.Namespace) -> int:
     t = train_recordings(sets, settings, names=[f.name for f in files], progress=_progress_bar(args.epochs, args.quiet),
                          announce=announce)
     bundle = t.trained
-    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=False)
+    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=args.overwrite)
     show_training(args, bundle, sets[0], t.parts[0].test, path.stem)
     print(f"\nwrote {path} (best epoch {bundle.best_epoch} of {args.epochs}); "
           f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
@@ -447,7 +462,8 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
             "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
             "(/model/cycles: Pmax, angle of Pmax, net IMEP and MFB50 per cylinder), beside the measured ones. With one "
             "recording -o is the output file; with several -o is a folder "
-            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap. A cycle outside the model's "
+            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap; without -o each STEM{PREDICT_SUFFIX}.mcap "
+            "is written beside its STEM.mcap. A cycle outside the model's "
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
             "and a warning on stderr."
         ),
@@ -457,8 +473,10 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "model", expects="a model .json", names=model_files, help="model JSON")
     add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
-    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
-                      quiet=False)
+    from ..recording.output import OutputKind
+
+    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing); "
+                         f"{beside_input(OutputKind.RECORDING, PREDICT_SUFFIX, 'x_processed.mcap')}", quiet=False)
     add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
@@ -485,15 +503,24 @@ def model_files(path: Path) -> list[Path]:
     return files
 
 
-def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
+def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
     """Output path of every input: ``output`` itself for one recording (unless it is a folder),
-    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; two inputs of one stem are refused."""
+    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; without ``output`` that name beside each
+    input (:func:`~crankpress.recording.output.default_output`); two outputs of one name are refused."""
+    from ..recording.output import OutputKind, default_output
+
     files = list(files)
+    if output is None:
+        outs = [default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX) for f in files]
+        if len(set(outs)) != len(outs):
+            raise ValueError(f"{', '.join(map(str, files))}: two recordings would be predicted into one file; "
+                             "give -o FOLDER")
+        return outs
     if len(files) == 1 and not output.is_dir():
         return [output]
     if output.exists() and not output.is_dir():
         raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder")
-    outs = [output / f"{f.stem}{PREDICT_SUFFIX}.mcap" for f in files]
+    outs = [output / default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX).name for f in files]
     if len(set(outs)) != len(outs):
         raise ValueError(f"-o {output}: two recordings share a file name ({', '.join(map(str, files))}); predict "
                          "them into different folders")
@@ -517,14 +544,14 @@ def run_predict(args: argparse.Namespace) -> int:
     from .viewer import open_job_viewer
 
     outs = predict_outputs(args.files, args.output)
-    from ..recording.output import check_output, declare_output
+    from ..recording.output import OutputKind, check_output, declare_output
     from .viewer import check_viewer_save
 
     for out in outs:  # every output checked before the first is written
-        check_output(out, overwrite=args.overwrite, what="a recording")
+        check_output(out, overwrite=args.overwrite, what=OutputKind.RECORDING)
         declare_output(out, "output")
     check_viewer_save(args)
-    if len(outs) > 1 or outs[0].parent != args.output.parent:
+    if args.output is not None and (len(outs) > 1 or outs[0].parent != args.output.parent):
         args.output.mkdir(parents=True, exist_ok=True)
     from ..model.workflow import load_bundle
 
@@ -576,7 +603,9 @@ def add_study(sub: argparse._SubParsersAction) -> None:
     )
     # --epochs, --cycles, --train-cycles, --seeds default to None ("not given"), so that --quick can
     # supply its own values; without --quick the StudySettings defaults named in the help apply.
-    add_output(p, "report (default %(default)s)", default=Path(s.output))
+    add_output(p, "report, its raw numbers beside it as .json (default %(default)s; the recordings of "
+                  "--work-dir are reused, never overwritten)", default=Path(s.output))
+    add_overwrite(p)
     p.add_argument("--work-dir", type=Path, default=Path(s.work_dir),
                    help="folder of the recordings (default %(default)s; existing files are reused)")
     p.add_argument("--epochs", type=POSITIVE_INT, default=None,
@@ -610,8 +639,12 @@ def run_study_cmd(args: argparse.Namespace) -> int:
     if unknown or kw.get("engines") == ():
         raise ValueError(f"--engines: {', '.join(unknown) or 'empty'} is not a study engine; known: "
                        f"{', '.join(SIM_ENGINES)}")
+    from ..recording.output import OutputKind, check_output
+
+    for path in (args.output, args.output.with_suffix(".json")):  # refused now, not after the hours of work
+        check_output(path, overwrite=args.overwrite, what=OutputKind.REPORT)
     s = StudySettings.quick_settings(**kw) if args.quick else StudySettings(**kw)
-    run_study(s, progress=not args.quiet)
+    run_study(s, progress=not args.quiet, overwrite=args.overwrite)
     return 0
 
 

@@ -11,11 +11,15 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..number_format import number
 
-__all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "add_quiet", "add_write_options",
+if TYPE_CHECKING:
+    from ..recording.output import OutputKind
+
+__all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "beside_input", "output_or_default",
+           "add_quiet", "add_write_options",
            "check_inputs", "refuses_existing", "option_type", "POSITIVE_FLOAT", "FINITE_FLOAT", "POSITIVE_INT",
            "NON_NEGATIVE_INT", "SEED", "FRACTION", "crank_step"]
 
@@ -76,13 +80,37 @@ def crank_step(divides_deg: float, at_most_deg: float, example: str) -> Callable
 
 
 def add_output(parser: argparse.ArgumentParser, help: str, *, required: bool = False, **kwargs: Any) -> None:
-    """``-o/--output PATH``: the file (or stem) the command writes; ``help`` says which."""
+    """``-o/--output PATH``: the file (or stem) the command writes; ``help`` says which (and its
+    default: :func:`beside_input` for an output made from an input)."""
     parser.add_argument("-o", "--output", type=Path, required=required, help=help, **kwargs)
 
 
+def beside_input(kind: OutputKind, tag: str = "", example: str = "x.mcap") -> str:
+    """The ``-o`` help's default of an output of ``kind`` made from an input, shown on ``example``
+    by :func:`~crankpress.recording.output.default_output` itself: ``default: beside the input,
+    x.mcap -> x_processed.mcap``."""
+    from ..recording.output import default_output
+
+    return f"default: beside the input, {example} -> {default_output(example, kind, tag).as_posix()}"
+
+
+def output_or_default(args: argparse.Namespace, source: Path, kind: OutputKind, tag: str = "") -> Path:
+    """``-o`` when given, else the default beside ``source``
+    (:func:`~crankpress.recording.output.default_output`), announced as the command's output
+    (:func:`~crankpress.recording.output.declare_output`) and stored in ``args.output``."""
+    from ..recording.output import declare_output, default_output
+
+    if args.output is None:
+        args.output = default_output(source, kind, tag)
+        declare_output(args.output, "output")
+    return Path(args.output)
+
+
 def add_overwrite(parser: argparse.ArgumentParser) -> None:
-    """``--overwrite``: replace an existing output (commands refuse to by default)."""
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    """``--overwrite``: replace an existing output (commands refuse to by default; an input is
+    never replaced, with ``--overwrite`` neither)."""
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing output file (never one of the inputs)")
 
 
 def add_quiet(parser: argparse.ArgumentParser, help: str = "no progress bar") -> None:
@@ -218,13 +246,14 @@ def input_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> li
     return paths
 
 
-def refuses_existing(out: Path, overwrite: bool, inputs: tuple = ()) -> bool:
+def refuses_existing(out: Path, overwrite: bool, inputs: tuple = (), what: OutputKind | None = None) -> bool:
     """True (after saying so on stderr) when ``out`` exists and ``--overwrite`` was not given,
-    or ``out`` is one of ``inputs`` (refused with ``--overwrite`` too)."""
-    from ..recording.output import check_output
+    or ``out`` is one of ``inputs`` (refused with ``--overwrite`` too); ``what``: a recording
+    unless given."""
+    from ..recording.output import OutputKind, check_output
 
     try:
-        check_output(out, inputs=inputs, overwrite=overwrite, what="a recording")
+        check_output(out, inputs=inputs, overwrite=overwrite, what=what or OutputKind.RECORDING)
     except (FileExistsError, ValueError, IsADirectoryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return True

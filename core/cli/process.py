@@ -7,7 +7,17 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .options import FRACTION, add_command, add_input, add_output, add_write_options, crank_step
+from .options import (
+    FRACTION,
+    add_command,
+    add_input,
+    add_output,
+    add_overwrite,
+    add_write_options,
+    beside_input,
+    crank_step,
+    output_or_default,
+)
 
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
@@ -15,6 +25,10 @@ if TYPE_CHECKING:
     from ..process.offline import ProcessSummary
     from ..process.tooth_calibration import ToothCalibration
     from ..recording.info import RecordingInfo
+
+#: The default names' tags: ``x.mcap`` -> ``x_processed.mcap`` (process, record --process), and
+#: ``coastdown.mcap`` -> ``coastdown_encoder.json`` (calibrate; ``_teeth.json`` for a tooth wheel).
+PROCESSED_TAG, ENCODER_TAG, TEETH_TAG = "_processed", "_encoder", "_teeth"
 
 
 def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = None,
@@ -52,7 +66,11 @@ def add_calibrate(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_input(p, "file", expects="a coast-down .mcap recording", help="coast-down recording (.mcap)")
-    add_output(p, "calibration table to write (.json)", required=True)
+    from ..recording.output import OutputKind
+
+    default = beside_input(OutputKind.CALIBRATION, ENCODER_TAG, "coastdown.mcap")
+    add_output(p, f"calibration table to write (.json; {default}, or {TEETH_TAG}.json for a tooth wheel)")
+    add_overwrite(p)
     p.add_argument("--method", choices=("coast_down", "overrun"), default="coast_down",
                    help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
     p.add_argument("--min-speed", type=FRACTION, default=0.5,
@@ -65,21 +83,23 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from ..process.calibration import calibrate_from_blocks, encoder_ppr
     from ..process.edges import counter_origin_from_metadata
     from ..process.offline import read_blocks, read_counter_blocks
-    from ..recording.output import check_output
+    from ..recording.output import OutputKind, check_output
     from ..recording.reader import open_recording
 
-    check_output(args.output, inputs=(args.file,), what="a calibration")
     rec = open_recording(args.file)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
     mode = rec.metadata.get("test_point", {}).get("mode")
-    if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
+    of_teeth = bool(teeth) and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics())
+    output_or_default(args, args.file, OutputKind.CALIBRATION, TEETH_TAG if of_teeth else ENCODER_TAG)
+    check_output(args.output, inputs=(args.file,), overwrite=args.overwrite, what=OutputKind.CALIBRATION)
+    if of_teeth:
         from ..process.tooth_calibration import learn_tooth_angles_from_blocks
 
         check_calibration_method(args.method, mode, args.file)
 
         tcal = learn_tooth_angles_from_blocks(read_blocks(rec, teeth[:1]),
                                               method=args.method, source=args.file.name)
-        tcal.save(args.output, inputs=(args.file,))
+        tcal.save(args.output, inputs=(args.file,), overwrite=args.overwrite)
         print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
               f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
         return 0
@@ -94,7 +114,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
                                     source=args.file.name, origin=counter_origin_from_metadata(rec.metadata))
     except ValueError as exc:
         raise type(exc)(f"{args.file}: {exc}") from None
-    cal.save(args.output, inputs=(args.file,))
+    cal.save(args.output, inputs=(args.file,), overwrite=args.overwrite)
     err = cal.mark_deg - np.arange(cal.ppr) * 360.0 / cal.ppr
     print(f"wrote {args.output}")
     print(f"  {cal.revolutions_used} revolutions used; mark errors: RMS {err.std():.4f} deg, "
@@ -147,7 +167,9 @@ def add_process(sub: argparse._SubParsersAction) -> None:
     add_input(p, "--encoder", expects="an encoder calibration .json",
               help="encoder calibration (.json from `crankpress calibrate`); "
                    "without it the marks are taken as exactly 1 deg apart (not recommended)")
-    add_output(p, "derived recording (default: <input>_processed.mcap)")
+    from ..recording.output import OutputKind
+
+    add_output(p, f"derived recording ({beside_input(OutputKind.RECORDING, PROCESSED_TAG)})")
     # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
     # on every `crankpress --help`); tests/cli/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=crank_step(360.0, 10.0, "1.0, or 0.5 for a finer grid"), default=1.0,
@@ -175,16 +197,14 @@ def add_process(sub: argparse._SubParsersAction) -> None:
 def run_process(args: argparse.Namespace) -> int:
     from ..process.offline import format_summary, process_recording, read_counter_blocks
     from ..recording.info import ENCODER_TOPICS, RecordingInfo
-    from ..recording.output import check_output
+    from ..recording.output import OutputKind, check_output
     from ..recording.reader import open_recording
 
-    out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
+    out = output_or_default(args, args.file, OutputKind.RECORDING, PROCESSED_TAG)
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
-                 overwrite=args.overwrite, what="a recording")
-    from ..recording.output import declare_output
+                 overwrite=args.overwrite, what=OutputKind.RECORDING)
     from .viewer import check_viewer_save
 
-    declare_output(out, "output")
     check_viewer_save(args)
     from .engine import check_against, engine_override, warn_default_engine
 

@@ -16,8 +16,11 @@ from .options import (
     add_command,
     add_input,
     add_output,
+    add_overwrite,
     add_write_options,
+    beside_input,
     option_type,
+    output_or_default,
     refuses_existing,
 )
 from .signals import record_interruptible, say_interrupted
@@ -209,8 +212,12 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
 
 
 def processed_path(out: Path) -> Path:
-    """The derived recording ``record --process`` writes beside ``out``: ``<stem>_processed.mcap``."""
-    return out.with_name(out.stem + "_processed.mcap")
+    """The derived recording ``record --process`` writes beside ``out``: ``<stem>_processed.mcap``,
+    the name ``crankpress process`` gives it by default."""
+    from ..recording.output import OutputKind, default_output
+    from .process import PROCESSED_TAG
+
+    return default_output(out, OutputKind.RECORDING, PROCESSED_TAG)
 
 
 def _record_inputs(args: argparse.Namespace) -> tuple[Path, ...]:
@@ -329,7 +336,9 @@ def add_import(sub: argparse._SubParsersAction) -> None:
               + ", ".join(sorted(s for c in readers.values() for s in c.suffixes)) + ")",
               help="input, read by the source of its suffix: "
                    + "; ".join(f"{' '.join(c.suffixes)} ({n})" for n, c in readers.items()))
-    add_write_options(p, "output .mcap", required=True)
+    from ..recording.output import OutputKind
+
+    add_write_options(p, f"output .mcap ({beside_input(OutputKind.RECORDING, example='x.tdms')})")
     g = p.add_argument_group("your engine and test point")
     add_engine_option(g, "the mapping's [engine] table", checked=False)
     g.add_argument("--rpm", type=POSITIVE_FLOAT, default=None, action=_NotedStore,
@@ -360,6 +369,9 @@ def _import_source(args: argparse.Namespace) -> Source:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    from ..recording.output import OutputKind
+
+    output_or_default(args, args.file, OutputKind.RECORDING)
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if refuses_existing(args.output, args.overwrite, inputs):
         return 2
@@ -397,7 +409,8 @@ def add_sim_config(sub: argparse._SubParsersAction) -> None:
         ),
         epilog="example:\n  crankpress sim-config -o bed.toml && crankpress record --config bed.toml",
     )
-    add_output(p, "output .toml (default: print)")
+    add_output(p, "output .toml (default: print it, to read or to redirect; no file is written unasked)")
+    add_overwrite(p)
 
 
 def run_sim_config(args: argparse.Namespace) -> int:
@@ -407,11 +420,11 @@ def run_sim_config(args: argparse.Namespace) -> int:
     if args.output is None:
         print(text)
         return 0
-    from ..recording.output import atomic_output
+    from ..recording.output import OutputKind, atomic_output
 
-    if refuses_existing(args.output, False):
+    if refuses_existing(args.output, args.overwrite, what=OutputKind.SIM_CONFIG):
         return 2
-    with atomic_output(args.output, what="a configuration") as tmp:
+    with atomic_output(args.output, overwrite=args.overwrite, what=OutputKind.SIM_CONFIG) as tmp:
         tmp.write_text(text)
     print(f"wrote {args.output}")
     return 0

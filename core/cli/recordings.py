@@ -7,7 +7,10 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any
 
-from .options import add_command, add_input, add_write_options
+from .options import add_command, add_input, add_write_options, beside_input, output_or_default
+
+#: The default name's tag of ``recover``: ``x.mcap`` -> ``x_recovered.mcap``.
+RECOVERED_TAG = "_recovered"
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
@@ -233,7 +236,10 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
                 "  crankpress recover joined.mcap -o parts.mcap --split    # parts.mcap, parts.2.mcap, ..."),
     )
     add_input(p, "file", expects="a .mcap recording", help="the interrupted recording")
-    add_write_options(p, "new output file (the first recording found)", required=True, quiet=False)
+    from ..recording.output import OutputKind
+
+    default = beside_input(OutputKind.RECORDING, RECOVERED_TAG)
+    add_write_options(p, f"new output file (the first recording found; {default})", quiet=False)
     p.add_argument("--split", action="store_true",
                    help="write each further recording found in the file beside OUTPUT, numbered before its "
                         "suffix (-o fixed.mcap: fixed.2.mcap, fixed.3.mcap, ...)")
@@ -242,8 +248,10 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
 def run_recover(args: argparse.Namespace) -> int:
     import sys
 
+    from ..recording.output import OutputKind
     from ..recording.recover import recover, split_path
 
+    output_or_default(args, args.file, OutputKind.RECORDING, RECOVERED_TAG)
     report = recover(args.file, args.output, overwrite=args.overwrite, split=args.split)
     several = len(report.recordings) > 1
     if report.not_one_recording:

@@ -218,7 +218,7 @@ def engine_description(work: Path, engine: str, calibration: EncoderCalibration)
     from ..engine_description import load_engine
     from ..process.tdc import find_tdc_offset
     from ..recording.info import read_info
-    from ..recording.output import atomic_output
+    from ..recording.output import OutputKind, atomic_output
 
     cfg = sim_config(engine)
     if cfg.encoder.index_angle_deg == 0.0:
@@ -232,7 +232,7 @@ def engine_description(work: Path, engine: str, calibration: EncoderCalibration)
         res = find_tdc_offset(motored, calibration=calibration, expected_offset_deg=index_guess_deg(engine))
         desc = dataclasses.replace(read_info(motored).engine, origin=str(path),
                                    tdc_offset_deg=round(float(res.offset_deg), 3), name=f"study engine {engine}")
-        with atomic_output(path, what="an engine description") as tmp:
+        with atomic_output(path, what=OutputKind.ENGINE) as tmp:
             tmp.write_text(desc.to_toml())
     return load_engine(path)
 
@@ -448,8 +448,10 @@ def _worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_study(s: StudySettings, progress: bool = True, log: Callable[[str], None] | None = print) -> Study:
-    """Prepare the recordings, run every job (``s.jobs`` processes), write the report."""
+def run_study(s: StudySettings, progress: bool = True, log: Callable[[str], None] | None = print,
+              overwrite: bool = True) -> Study:
+    """Prepare the recordings, run every job (``s.jobs`` processes), write the report (replacing
+    an existing one only with ``overwrite``)."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -479,13 +481,13 @@ def run_study(s: StudySettings, progress: bool = True, log: Callable[[str], None
              "processed_files": sorted(Path(p).name for p in paths["default"].values()),
              "engines": {e: _engine_info(s, e) for e in engines},
              "total_s": time.perf_counter() - t0, "machine": _machine()}
-    from ..recording.output import atomic_outputs
+    from ..recording.output import OutputKind, atomic_outputs
     from .study_report import summary_text, write_report
 
     text = write_report(study)
 
     report, data = Path(s.output), Path(s.output).with_suffix(".json")
-    with atomic_outputs([report, data], overwrite=True, what="a study report") as (tmp_report, tmp_data):
+    with atomic_outputs([report, data], overwrite=overwrite, what=OutputKind.REPORT) as (tmp_report, tmp_data):
         tmp_report.write_text(text)
         tmp_data.write_text(json.dumps(_jsonable(study), indent=1))
     if log:

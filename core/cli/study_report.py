@@ -603,7 +603,7 @@ def write_report(study: Study) -> str:
 
     L.append("## Settings\n")
     cmd = "crankpress study" + (" --quick" if s["quick"] else "") + \
-          f" --epochs {s['epochs']} --cycles {s['cycles']} -o {s['output']} --work-dir {s['work_dir']}"
+          f" --epochs {s['epochs']} --cycles {s['cycles']} -o {s['output']} --work-dir {s['work_dir']} --overwrite"
     L.append(f"Command: `{cmd}`\n")
     L.append(f"* Recordings: simulated test bed, {s['cycles']} cycles per test point, encoder calibrated by the "
              "simulated coast-down, processed by `crankpress process` (calibrated, order-filtered kinematics; "

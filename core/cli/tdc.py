@@ -46,7 +46,8 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
               help="engine description (.toml): the TDCs are sought around its [engine] tdc_offset_deg "
                    "(so a large offset is found too), and -o writes a copy of it with the new offset")
     add_engine_override(p)
-    add_output(p, "engine description to write (.toml); without -o only the summary is printed")
+    add_output(p, "engine description to write (.toml; default: none, only the summary is printed: the offset "
+                  "is a measurement to check before it is written)")
     add_overwrite(p)
     p.add_argument("--step", type=crank_step(180.0, 1.0, "0.1 or 0.2"), default=0.1,
                    help="crank-angle grid step of the analysis, deg (default %(default)s; a multiple of 0.1 "
@@ -126,11 +127,11 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
 def run_tdc(args: argparse.Namespace) -> int:
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.tdc import TdcError, find_tdc_offset
-    from ..recording.output import atomic_output, check_output
+    from ..recording.output import OutputKind, atomic_output, check_output
 
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
-        check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
+        check_output(args.output, inputs=inputs, overwrite=args.overwrite, what=OutputKind.ENGINE)
     from ..engine_description import set_tdc_offset_text
     from ..recording.info import read_info
     from .engine import check_against, engine_override
@@ -188,7 +189,7 @@ def run_tdc(args: argparse.Namespace) -> int:
             text = set_tdc_offset_text(args.engine.read_text() if args.engine else info.engine.to_toml(), offset)
         except ValueError as e:
             raise ValueError(f"{args.output}: {e}") from None
-        with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description") as tmp:
+        with atomic_output(args.output, inputs=inputs, overwrite=args.overwrite, what=OutputKind.ENGINE) as tmp:
             Path(tmp).write_text(text)
         print(f"wrote {args.output}")
     return 0

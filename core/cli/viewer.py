@@ -59,14 +59,14 @@ def check_viewer_save(args: argparse.Namespace) -> None:
     (:func:`crankpress.recording.output.check_output`): FILE exists without ``--overwrite``
     (a command without ``--overwrite`` never replaces it), is a file the command reads, a
     special file, or one of the command's other outputs (:func:`~crankpress.recording.output.declare_output`)."""
-    from ..recording.output import OutputExistsError, check_other_output, check_output
+    from ..recording.output import OutputExistsError, OutputKind, check_other_output, check_output
 
     spec = viewer_spec_from_args(args)
     if spec.mode != "save" or spec.target is None:
         return
     check_other_output(spec.target, "--viewer save")
     try:
-        check_output(spec.target, overwrite=spec.overwrite, what="a viewer file")
+        check_output(spec.target, overwrite=spec.overwrite, what=OutputKind.RERUN)
     except FileExistsError:
         again = "pass --overwrite" if hasattr(args, "overwrite") else "this command never overwrites a file"
         raise OutputExistsError(f"--viewer save {spec.target}: the file exists; choose another name, or {again}") \
@@ -303,7 +303,7 @@ def add_view(sub: argparse._SubParsersAction) -> None:
 
     add_input(p, "--model", expects="a model .json", names=model_files,
               help="model file: also show its reconstruction and errors")
-    add_output(p, "write the view to this .rrd file instead of a viewer")
+    add_output(p, "write the view to this .rrd file instead of a viewer (default: none, the viewer is opened)")
     add_overwrite(p)
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")
@@ -319,9 +319,9 @@ def run_view(args: argparse.Namespace) -> int:
     if args.output is not None:
         if args.output.suffix != ".rrd":
             raise ValueError(f"-o must name a .rrd file, got {args.output}")
-        from ..recording.output import check_output
+        from ..recording.output import OutputKind, check_output
 
-        check_output(args.output, inputs=(args.file, args.model), overwrite=args.overwrite, what="a viewer file")
+        check_output(args.output, inputs=(args.file, args.model), overwrite=args.overwrite, what=OutputKind.RERUN)
         spec = ViewerSpec("save", str(args.output), overwrite=args.overwrite)
     else:
         spec = viewer_spec_from_args(args)

@@ -35,6 +35,15 @@ no output (``-o``, ``--viewer save``, a secondary output) can replace a file the
 reads; the outputs a command announces with :func:`declare_output` are refused as each
 other's (``--viewer save`` naming the command's ``-o``).
 
+What a command writes
+---------------------
+Every output is of one :class:`OutputKind` (a recording, a calibration table, an engine
+description, ...): the kind names it in the messages ("crankpress never overwrites a
+calibration table") and gives the suffix of its default name. A command that writes a file
+from an input takes ``-o`` optionally; without it the output goes beside the input, named by
+:func:`default_output` (``x.tdms -> x.mcap``, ``coastdown.mcap -> coastdown_encoder.json``).
+A default that exists is refused like any existing output unless ``--overwrite``.
+
 Examples
 --------
 >>> import tempfile
@@ -55,16 +64,67 @@ output D/table.json is the input D/table.json
 from __future__ import annotations
 
 import contextlib
+import enum
 import errno
 import os
+import re
 import secrets
 import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["OutputExistsError", "OutputIsInputError", "NotARegularFileError", "AtomicOutput", "atomic_output",
+__all__ = ["OutputKind", "default_output", "OutputExistsError", "OutputIsInputError", "NotARegularFileError",
+           "AtomicOutput", "atomic_output",
            "atomic_outputs", "check_output", "check_other_output", "declare_input", "declare_output",
            "command_inputs", "incomplete_path", "not_regular", "reading", "temp_name"]
+
+
+class OutputKind(enum.Enum):
+    """What a command writes: the words its messages name it by, and its file suffix."""
+
+    RECORDING = ("a recording", ".mcap")
+    CALIBRATION = ("a calibration table", ".json")
+    ENGINE = ("an engine description", ".toml")
+    SIM_CONFIG = ("a simulator configuration", ".toml")
+    MODEL = ("a model", ".json")
+    RERUN = ("a Rerun recording", ".rrd")
+    IMAGE = ("an image", ".png")
+    REPORT = ("a study report", ".md")
+    RESULTS = ("the demo's results", ".json")
+
+    def __init__(self, words: str, suffix: str) -> None:
+        self.words = words
+        self.suffix = suffix
+
+    def __str__(self) -> str:
+        return self.words
+
+    def __format__(self, spec: str) -> str:
+        return format(self.words, spec)
+
+
+#: A temporary file's name (:func:`temp_name`): ``[.]NAME.<8 hex digits>.partial``.
+_PARTIAL_NAME = re.compile(r"^\.?(?P<name>.+)\.[0-9a-f]{8}\.partial$")
+
+
+def default_output(source: str | Path, kind: OutputKind, tag: str = "") -> Path:
+    """The output of ``kind`` a command writes from ``source`` when no ``-o`` is given: beside
+    it, its stem, ``tag`` and the kind's suffix (``run.mcap``, RECORDING, ``"_processed"`` ->
+    ``run_processed.mcap``; ``x.tdms``, RECORDING -> ``x.mcap``). The temporary file a killed
+    writer left (``run.mcap.1a2b3c4d.partial``) counts as the file it was to become.
+
+    Examples
+    --------
+    >>> default_output("rec/coastdown.mcap", OutputKind.CALIBRATION, "_encoder").as_posix()
+    'rec/coastdown_encoder.json'
+    >>> default_output("rec/run.mcap.0badf00d.partial", OutputKind.RECORDING, "_recovered").as_posix()
+    'rec/run_recovered.mcap'
+    """
+    source = Path(source)
+    partial = _PARTIAL_NAME.match(source.name)
+    if partial is not None:
+        source = source.with_name(partial.group("name"))
+    return source.with_name(f"{source.stem}{tag}{kind.suffix}")
 
 
 class OutputExistsError(FileExistsError):
@@ -174,7 +234,7 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
-                 what: str = "an output") -> Path:
+                 what: OutputKind | str = "an output") -> Path:
     """Refuse ``path`` if it is one of ``inputs`` or of the command's input set, not a regular
     file, or exists without ``overwrite``; returns it as a Path.
 
@@ -199,7 +259,7 @@ def check_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwri
         raise IsADirectoryError(f"output {path} is a directory; name a file")
     if path.exists() and not overwrite:
         raise OutputExistsError(f"{path} exists; crankpress never overwrites {what} "
-                                "(choose another -o name, or pass --overwrite)")
+                                "(choose another -o name, or pass --overwrite to replace it)")
     return path
 
 
@@ -232,14 +292,14 @@ class AtomicOutput:
     keep_partial_as : path, optional
         On failure keep the temporary file under this name (a live recording) instead of
         removing it; an existing file of that name gets ``.1``, ``.2``, ... before its suffix.
-    what : str
-        What the output is, for the error messages ("a recording", "a calibration").
+    what : OutputKind or str
+        What the output is, for the error messages (:attr:`OutputKind.CALIBRATION`: "a calibration table").
 
     Use :meth:`begin` (returns the temporary path), then :meth:`commit` or :meth:`abort`.
     """
 
     def __init__(self, path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
-                 keep_partial_as: str | Path | None = None, what: str = "an output") -> None:
+                 keep_partial_as: str | Path | None = None, what: OutputKind | str = "an output") -> None:
         self.inputs = tuple(inputs)
         self.path = check_output(path, inputs=self.inputs, overwrite=overwrite, what=what)
         self.overwrite = overwrite
@@ -354,7 +414,7 @@ def _fsync_dir(folder: Path) -> None:
 
 @contextlib.contextmanager
 def atomic_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
-                  keep_partial_as: str | Path | None = None, what: str = "an output") -> Iterator[Path]:
+                  keep_partial_as: str | Path | None = None, what: OutputKind | str = "an output") -> Iterator[Path]:
     """Write ``path`` atomically: yields the temporary path to write to (module doc).
 
     The file appears under ``path`` only if the ``with`` body completes; an exception or
@@ -372,7 +432,7 @@ def atomic_output(path: str | Path, *, inputs: Iterable[str | Path] = (), overwr
 
 @contextlib.contextmanager
 def atomic_outputs(paths: Sequence[str | Path], *, inputs: Iterable[str | Path] = (), overwrite: bool = False,
-                   what: str = "an output") -> Iterator[list[Path]]:
+                   what: OutputKind | str = "an output") -> Iterator[list[Path]]:
     """Several files that appear together (a model bundle): yields their temporary paths.
 
     Each is checked against ``inputs`` and every other before any is written. They are

@@ -22,7 +22,7 @@ from ..conventions import ns_from_s
 from . import codec
 from .blocks import Block
 from .mcap_writer import LevelledWriter
-from .output import AtomicOutput, OutputExistsError
+from .output import AtomicOutput, OutputExistsError, OutputKind
 from .schema import file_descriptor_set_bytes, full_name
 
 #: MCAP header profile of crankpress recordings.
@@ -96,7 +96,7 @@ class Recorder:
         zstd_level: int = 1,
     ) -> None:
         self._output = AtomicOutput(path, inputs=inputs, overwrite=overwrite, keep_partial_as=keep_partial_as,
-                                    what="a recording")
+                                    what=OutputKind.RECORDING)
         self.path = self._output.path
         self._stream = open(self._output.begin(), "wb")
         self._writer = LevelledWriter(
