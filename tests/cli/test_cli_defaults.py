@@ -78,12 +78,12 @@ def test_train_defaults_are_the_documented_protocol():
 
 @pytest.mark.parametrize("quick", [False, True])
 def test_study_without_options_runs_the_study_settings(monkeypatch, quick):
-    a = parse("study", *(["--quick"] if quick else []))
+    a = parse("study", "--overwrite", *(["--quick"] if quick else []))  # docs/results.md exists
     assert a.output == Path(field(StudySettings, "output"))
     assert a.work_dir == Path(field(StudySettings, "work_dir"))
     assert a.jobs == field(StudySettings, "jobs")
     got = []
-    monkeypatch.setattr(study_module, "run_study", lambda s, progress=True: got.append(s))
+    monkeypatch.setattr(study_module, "run_study", lambda s, progress=True, overwrite=False: got.append(s))
     assert a.func(a) == 0
     assert got == [StudySettings.quick_settings() if quick else StudySettings()]
 

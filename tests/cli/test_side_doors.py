@@ -102,9 +102,9 @@ def test_viewer_save_onto_an_existing_file_needs_overwrite(files, capsys, tmp_pa
     rc, err = run(["process", files / "run.mcap", "-o", tmp_path / "x.mcap", "-q", "--viewer", "save", other], capsys)
     assert rc == 2 and f"--viewer save {other}: the file exists" in err and "--overwrite" in err, err
     assert sha(other) == before and not (tmp_path / "x.mcap").exists()
-    # a command without --overwrite (train) never replaces it
+    # train refuses it alike, advising its own --overwrite
     rc, err = run(["train", files / "p.mcap", "-o", tmp_path / "t", *TRAIN, "--viewer", "save", other], capsys)
-    assert rc == 2 and "this command never overwrites a file" in err, err
+    assert rc == 2 and "pass --overwrite" in err, err
     assert sha(other) == before and not (tmp_path / "t.json").exists()
     # with --overwrite, a file that is none of the command's is replaced by the view
     rc, err = run(["process", files / "run.mcap", "-o", tmp_path / "x.mcap", "-q", "--overwrite",
