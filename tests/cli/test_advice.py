@@ -137,6 +137,7 @@ def test_advice_printed_by_train_works(files, tmp_path, capsys):
     assert rrd.read_bytes() != b"old view" and (tmp_path / "m.json").is_file()
 
 
+@pytest.mark.slow
 def test_advice_printed_by_calibrate_works(files, tmp_path, capsys):
     """calibrate onto an existing table says "pass --overwrite" (calibrate refused the option before);
     with it the table is replaced."""

@@ -88,6 +88,7 @@ def test_configs_take_overwrite_and_name_what_they_write(tmp_path, capsys, comma
     assert "[" in capsys.readouterr().out and sorted(p.name for p in tmp_path.iterdir()) == ["bed.toml"]
 
 
+@pytest.mark.slow
 def test_calibrate_takes_overwrite_and_names_a_calibration_table(made, tmp_path, capsys):
     out = tmp_path / "encoder.json"
     out.write_text("{}")
@@ -139,3 +140,33 @@ def test_kinds_name_what_is_written(tmp_path):
     for kind in OutputKind:
         with pytest.raises(FileExistsError, match=f"never overwrites {kind.words} "):
             check_output(out, what=kind)
+
+
+@pytest.mark.slow
+def test_tooth_wheel_defaults(tmp_path, capsys):
+    """A tooth-wheel chain (another engine: the ECU's 60-2 wheel at 1500 rpm): a tooth coast-down
+    calibrates to STEM_teeth.json, a CAN log imports to STEM.mcap and processes to
+    STEM_processed.mcap, each beside its input, without -o."""
+    from helpers.teeth import tooth_blocks, tooth_times, wheel_pattern_deg
+
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.process.tooth_calibration import ToothCalibration
+    from crankpress.recording.recorder import Recorder
+
+    blocks = tooth_blocks(*tooth_times(list(SimTestBed(mode="coast_down", seed=0).blocks()), wheel_pattern_deg()))
+    with Recorder(tmp_path / "wheel.mcap", {"test_point": {"mode": "coast_down"}}) as rec:
+        for b in blocks:
+            rec.write(b)
+    assert main(["calibrate", str(tmp_path / "wheel.mcap")]) == 0
+    assert f"wrote {tmp_path / 'wheel_teeth.json'}" in capsys.readouterr().out
+    assert ToothCalibration.load(tmp_path / "wheel_teeth.json").teeth > 0
+    w = can.BLFWriter(str(tmp_path / "vehicle.blf"))
+    for m in ecu(False).frames():
+        w.on_message_received(m)
+    w.stop()
+    assert main(["import", str(tmp_path / "vehicle.blf"), "-q"]) == 0
+    assert f"-> {tmp_path / 'vehicle.mcap'}" in capsys.readouterr().out
+    assert main(["process", str(tmp_path / "vehicle.mcap"), "-q"]) == 0
+    assert str(tmp_path / "vehicle_processed.mcap") in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["vehicle.blf", "vehicle.mcap", "vehicle_processed.mcap",
+                                                          "wheel.mcap", "wheel_teeth.json"]
