@@ -122,6 +122,7 @@ def test_every_writing_command_takes_overwrite_and_an_optional_o():
         parser = sub.choices[name]
         assert "--overwrite" in parser._option_string_actions, name
         assert not parser._option_string_actions["-o"].required, name
+        assert "default" in parser._option_string_actions["-o"].help, name  # its --help says what without -o
 
 
 def test_default_names():
