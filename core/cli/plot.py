@@ -17,7 +17,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .options import NON_NEGATIVE_INT, POSITIVE_INT, add_command, add_input, add_output, add_overwrite
+from .options import (
+    NON_NEGATIVE_INT,
+    POSITIVE_INT,
+    add_command,
+    add_input,
+    add_output,
+    add_overwrite,
+    beside_input,
+    output_or_default,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -79,7 +88,9 @@ def add_plot(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "file", expects="a .mcap recording or a calibration .json",
               help="recording (.mcap: raw, processed or predicted) or calibration table (.json)")
-    add_output(p, "picture to write: .png or .svg", required=True)
+    from ..recording.output import OutputKind
+
+    add_output(p, f"picture to write: .png or .svg ({beside_input(OutputKind.IMAGE, '_<what>')}, e.g. x_speed.png)")
     add_overwrite(p)
     p.add_argument("--what", choices=tuple(WHAT_HELP), help="the figure (default: by kind of file, see above)")
     p.add_argument("--cycle", type=NON_NEGATIVE_INT, metavar="N",
@@ -463,19 +474,27 @@ def plot_figure(path: Path, args: argparse.Namespace,
 
 
 def run_plot(args: argparse.Namespace) -> int:
-    from ..recording.output import AtomicOutput
+    from ..recording.output import AtomicOutput, OutputKind
     from ..viz.plot import FORMATS
 
-    fmt = FORMATS.get(args.output.suffix.lower())
-    if fmt is None:
-        raise ValueError(f"-o {args.output}: name a .png or .svg file (the suffix gives the format)")
-    out = AtomicOutput(args.output, inputs=(args.file,), overwrite=args.overwrite, what="a picture")
+    def format_of(output: Path) -> str:
+        fmt = FORMATS.get(output.suffix.lower())
+        if fmt is None:
+            raise ValueError(f"-o {output}: name a .png or .svg file (the suffix gives the format)")
+        return fmt
+
+    if args.output is not None:
+        format_of(args.output)
+    opened: list[AtomicOutput] = []
     from ..viz.plot import save_figure
 
-    def announce(what: str) -> None:
+    def announce(what: str) -> None:  # the figure is chosen: its default name is known (x.mcap -> x_speed.png)
+        output_or_default(args, args.file, OutputKind.IMAGE, f"_{what}")
+        opened.append(AtomicOutput(args.output, inputs=(args.file,), overwrite=args.overwrite, what=OutputKind.IMAGE))
         print(f"{args.file}: drawing the {what} figure", flush=True)
 
     what, fig = plot_figure(args.file, args, announce)
+    out, fmt = opened[0], format_of(args.output)
     tmp = out.begin()
     try:
         save_figure(fig, tmp, fmt)

@@ -26,7 +26,7 @@ OPTION = re.compile(r"(?<![\w-])(--[a-z][a-z0-9-]*)")
 _sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
 COMMANDS = dict(_sub.choices)
 WRITERS = ("record", "import", "recover", "sim-config", "engine-config", "calibrate", "process", "tdc", "train",
-           "predict", "view", "study")
+           "predict", "view", "study", "plot")
 CHECKED_ENGINE = ("process", "tdc", "train", "evaluate", "predict")
 VIEWERS = ("record", "process", "train", "predict", "view", "demo")
 #: (file, advised option) -> the commands that can print it ("crankpress": the top-level parser).
