@@ -7,7 +7,10 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any
 
-from .options import add_command, add_input, add_write_options
+from .options import add_command, add_input, add_write_options, beside_input, output_or_default
+
+#: The default name's tag of ``recover``: ``x.mcap`` -> ``x_recovered.mcap``.
+RECOVERED_TAG = "_recovered"
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
@@ -238,7 +241,10 @@ def add_recover(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "file", expects="a .mcap recording", action=_FindLeftover,
               help="the interrupted recording, or the name it was recorded to (NAME.mcap: its .partial file)")
-    add_write_options(p, "new output file (the first recording found)", required=True, quiet=False)
+    from ..recording.output import OutputKind
+
+    default = beside_input(OutputKind.RECORDING, RECOVERED_TAG)
+    add_write_options(p, f"new output file (the first recording found; {default})", quiet=False)
     p.add_argument("--split", action="store_true",
                    help="write each further recording found in the file beside OUTPUT, numbered before its "
                         "suffix (-o fixed.mcap: fixed.2.mcap, fixed.3.mcap, ...)")
@@ -292,10 +298,12 @@ def _say_leftover(args: argparse.Namespace) -> None:
 def run_recover(args: argparse.Namespace) -> int:
     import sys
 
+    from ..recording.output import OutputKind
     from ..recording.recover import recover, split_path
     from ..wording import plural
 
     _say_leftover(args)
+    output_or_default(args, args.file, OutputKind.RECORDING, RECOVERED_TAG)
     report = recover(args.file, args.output, overwrite=args.overwrite, split=args.split)
     several = len(report.recordings) > 1
     if report.not_one_recording:
