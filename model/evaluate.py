@@ -28,13 +28,16 @@ import numpy as np
 
 from crankpress.conventions import CYCLE_START_DEG, FIRING_TDC_DEG
 from crankpress.process.metrics import nanmean, peak_bar
+from crankpress.wording import MAX_LINE_CHARS
 
 if TYPE_CHECKING:
     from crankpress.engine import EngineGeometry
     from crankpress.model.estimator import EstimatorKind
 
 __all__ = ["CycleErrors", "split_cylinders", "combustion_figures", "cycle_errors", "summarise",
-           "format_table"]
+           "format_table", "rank_value", "best_method"]
+
+_Key = TypeVar("_Key", bound="EstimatorKind | str")
 
 #: Window of the pressure MSE, deg relative to firing TDC (inclusive).
 MSE_WINDOW_DEG = (-30.0, 60.0)
@@ -260,26 +263,50 @@ def summarise(errors: CycleErrors) -> dict[str, Any]:
     }
 
 
+#: The figure that ranks the methods (the best row of a table): mean of |Pmax error|, %.
+RANK_FIGURE = ("pmax_err_pct", "mean_abs")
+
+
+def rank_value(summary: Mapping[str, Any]) -> float:
+    """The :data:`RANK_FIGURE` of a :func:`summarise` dict (NaN when it has none)."""
+    key, sub = RANK_FIGURE
+    v = summary.get(key, {}).get(sub, np.nan)
+    return float(v) if v is not None else float("nan")
+
+
+def best_method(scores: Mapping[_Key, float | None]) -> _Key | None:
+    """The key of the smallest finite score (:func:`rank_value`s, e.g. on the validation cycles);
+    None when no score is finite. Of equal scores the first (table order) wins."""
+    finite = [(float(v), i, k) for i, (k, v) in enumerate(scores.items()) if v is not None and np.isfinite(v)]
+    return min(finite)[2] if finite else None
+
+
+#: Columns of :func:`format_table`: (figure, statistic, :func:`summarise` key, its entry); a
+#: figure heads the run of its columns.
 _COLUMNS = (
-    ("mean abs Pmax err %", "pmax_err_pct", "mean_abs"),
-    ("Pmax bias %", "pmax_err_pct", "mean"),
-    ("2s Pmax %", "pmax_err_pct", "two_sigma"),
-    ("mean abs theta err deg", "theta_err_deg", "mean_abs"),
-    ("theta bias deg", "theta_err_deg", "mean"),
-    ("2s theta deg", "theta_err_deg", "two_sigma"),
-    ("MSE bar^2", "mse_bar2", "mean"),
-    ("corr Pmax", "pmax_corr", None),
-    ("mean abs IMEP err bar", "imep_err_bar", "mean_abs"),
-    ("mean abs IMEP err %", "imep_err_pct", "mean_abs"),
-    ("mean abs MFB50 err deg", "mfb50_err_deg", "mean_abs"),
+    ("Pmax err %", "mean abs", "pmax_err_pct", "mean_abs"),
+    ("Pmax err %", "bias", "pmax_err_pct", "mean"),
+    ("Pmax err %", "2 sigma", "pmax_err_pct", "two_sigma"),
+    ("Pmax angle err deg", "mean abs", "theta_err_deg", "mean_abs"),
+    ("Pmax angle err deg", "bias", "theta_err_deg", "mean"),
+    ("Pmax angle err deg", "2 sigma", "theta_err_deg", "two_sigma"),
+    ("MSE", "bar^2", "mse_bar2", "mean"),
+    ("Pmax", "corr", "pmax_corr", None),
+    ("net IMEP err", "abs bar", "imep_err_bar", "mean_abs"),
+    ("net IMEP err", "abs %", "imep_err_pct", "mean_abs"),
+    ("MFB50 err", "abs deg", "mfb50_err_deg", "mean_abs"),
 )
+#: The column of :func:`format_table`'s ``validation`` scores (:data:`RANK_FIGURE` on the validation cycles).
+_VALIDATION_COLUMN = ("validation", "Pmax err %")
+#: How :func:`format_table` marks the best row on the validation cycles, and says so below the table.
+BEST_MARK = "*"
+BEST_LEGEND = f"{BEST_MARK} best on the validation cycles (the validation column; the others: the scored cycles)"
 
 
-_Key = TypeVar("_Key", bound="EstimatorKind | str")
-
-
-def format_table(summaries: Mapping[_Key, Mapping[str, Any]], fmt: str = "markdown") -> str:
-    """Side-by-side table of several methods.
+def format_table(summaries: Mapping[_Key, Mapping[str, Any]], fmt: str = "markdown", *,
+                 validation: Mapping[_Key, float | None] | None = None,
+                 width: int = MAX_LINE_CHARS) -> str:
+    """Side-by-side table of several methods, in blocks of columns no wider than ``width``.
 
     Parameters
     ----------
@@ -287,28 +314,90 @@ def format_table(summaries: Mapping[_Key, Mapping[str, Any]], fmt: str = "markdo
         :class:`~crankpress.model.estimator.EstimatorKind` (or a name) -> output of
         :func:`summarise`; rows are named by the kinds' labels.
     fmt : {"markdown", "text"}
+        Text: two header lines (figure over its run of columns, statistic); markdown: one
+        table per block, the figure named in the first column of its run.
+    validation : dict, optional
+        The same keys -> :func:`rank_value` on the validation cycles: a first column, the best
+        row (:func:`best_method`) marked :data:`BEST_MARK`, and :data:`BEST_LEGEND` below.
+    width : int
+        Widest line, characters; columns that do not fit go into the next block (each block
+        repeats the method column).
     """
     from .estimator import label_of
 
     if fmt not in ("markdown", "text"):
         raise ValueError(f"fmt must be 'markdown' or 'text', got {fmt!r}")
-    head = ["method"] + [c[0] for c in _COLUMNS]
-    rows = []
-    for name, s in summaries.items():
-        cells = [label_of(name)]
-        for _, key, sub in _COLUMNS:
-            v = s.get(key, np.nan) if sub is None else s.get(key, {}).get(sub, np.nan)
-            cells.append(f"{v:.3f}" if key == "pmax_corr" else f"{v:.2f}")
-        rows.append(cells)
-    widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
+    best = best_method(validation) if validation is not None else None
+    names = [label_of(k) for k in summaries]
+    if validation is not None:
+        names = [f"{BEST_MARK if k == best else ' ' * len(BEST_MARK)} {n}" for k, n in zip(summaries, names)]
+    heads: list[tuple[str, str]] = []
+    columns: list[list[str]] = []
+    if validation is not None:
+        heads.append(_VALIDATION_COLUMN)
+        columns.append([_number(validation.get(k), 2) for k in summaries])
+    for figure, stat, key, sub in _COLUMNS:
+        heads.append((figure, stat))
+        columns.append([_number(s.get(key, np.nan) if sub is None else s.get(key, {}).get(sub, np.nan),
+                                3 if key == "pmax_corr" else 2) for s in summaries.values()])
+    labels = ["method", *names]
+    label_w = max(len(n) for n in labels)
+    blocks: list[list[int]] = [[]]
+    for i in range(len(heads)):
+        trial = [*blocks[-1], i]
+        if blocks[-1] and _widest(_block(heads, columns, trial, labels, label_w, fmt)) > width:
+            blocks.append([i])
+        else:
+            blocks[-1] = trial
+    text = "\n\n".join(_block(heads, columns, b, labels, label_w, fmt) for b in blocks)
+    return text + (("\n\n" if fmt == "markdown" else "\n") + BEST_LEGEND if best is not None else "")
+
+
+def _number(v: Any, digits: int) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _widest(text: str) -> int:
+    return max(len(line) for line in text.splitlines())
+
+
+def _block(heads: list[tuple[str, str]], columns: list[list[str]], block: list[int], labels: list[str],
+           label_w: int, fmt: str) -> str:
+    """One block of :func:`format_table`: the method column and the columns ``block``."""
+    n_rows = len(labels) - 1
     if fmt == "markdown":
+        # the figure names the first column of its run, the statistic alone the others
+        head = ["method", *(f"{heads[i][0]} {heads[i][1]}" if k == 0 or heads[block[k - 1]][0] != heads[i][0]
+                            else heads[i][1] for k, i in enumerate(block))]
+        rows = [head, *([labels[r + 1], *(columns[i][r] for i in block)] for r in range(n_rows))]
+        widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
+
         def md_line(r: list[str]) -> str:
             return "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
 
         sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-        return "\n".join([md_line(head), sep] + [md_line(r) for r in rows])
+        return "\n".join([md_line(head), sep] + [md_line(r) for r in rows[1:]])
+    widths = [max([len(heads[i][1]), *(len(c) for c in columns[i])]) for i in block]
+    # a figure spans the run of its columns in the block; a longer figure widens the run's last column
+    runs: list[list[int]] = []
+    for k, i in enumerate(block):
+        if runs and heads[block[runs[-1][-1]]][0] == heads[i][0]:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    for run in runs:
+        span = sum(widths[k] for k in run) + 2 * (len(run) - 1)
+        widths[run[-1]] += max(0, len(heads[block[run[0]]][0]) - span)
+    top = " " * label_w
+    for run in runs:  # a figure over one column is right-aligned like its numbers, over several left-aligned
+        span = sum(widths[k] for k in run) + 2 * (len(run) - 1)
+        figure = heads[block[run[0]]][0]
+        top += "  " + (figure.rjust(span) if len(run) == 1 else figure.ljust(span))
 
-    def line(r: list[str]) -> str:
-        return "  ".join(c.rjust(w) for c, w in zip(r, widths))
+    def line(first: str, cells: list[str]) -> str:
+        return first.ljust(label_w) + "".join("  " + c.rjust(w) for c, w in zip(cells, widths))
 
-    return "\n".join([line(head), "-" * len(line(head))] + [line(r) for r in rows])
+    lines = [top.rstrip(), line("method", [heads[i][1] for i in block])]
+    lines.append("-" * len(lines[1]))
+    lines += [line(labels[r + 1], [columns[i][r] for i in block]) for r in range(n_rows)]
+    return "\n".join(lines)

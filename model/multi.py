@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..conventions import speed_over_angle_rpm
-from .workflow import Bundle, EstimatorKey, Split
+from .workflow import Bundle, EstimatorKey, Split, split_counts
 
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
@@ -125,9 +125,10 @@ class MultiSplit:
     holdout: int | None
 
 
-def multi_split(sets: Sequence[CycleSet], *, n_train: int, n_val: int, gap: int, block_cycles: int,
-                holdout: int | None = None, names: Sequence[str] | None = None) -> MultiSplit:
-    """Split every recording by :meth:`Split.sequential` and concatenate them.
+def multi_split(sets: Sequence[CycleSet], *, n_train: int | None, n_val: int | None, gap: int | None,
+                block_cycles: int, holdout: int | None = None, names: Sequence[str] | None = None) -> MultiSplit:
+    """Split every recording by :meth:`Split.choose` and concatenate them (``n_train``,
+    ``n_val``, ``gap`` all None: each recording gets the split chosen for its own cycles).
 
     The held-out recording (index ``holdout``) trains on nothing: its first ``n_val``
     cycles join the validation cycles, those after ``gap`` more are its test cycles.
@@ -141,7 +142,12 @@ def multi_split(sets: Sequence[CycleSet], *, n_train: int, n_val: int, gap: int,
     off = 0
     for i, (c, name) in enumerate(zip(sets, names, strict=True)):
         try:
-            part = Split.sequential(len(c), 0 if i == holdout else n_train, n_val, gap)
+            if i != holdout:
+                part = Split.choose(len(c), n_train, n_val, gap)
+            elif (n_train, n_val, gap) == (None, None, None):  # the chosen split's validation and gap, no training
+                part = replace(Split.sequential(len(c), 0, *split_counts(len(c))[1:]), chosen=True)
+            else:
+                part = Split.choose(len(c), 0, n_val, gap)
         except ValueError as exc:
             raise ValueError(f"{name}: {exc}") from None
         parts.append(part)

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
+from ..wording import plural
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
 from .estimator import Estimator, EstimatorKind, Progress, label_of
 from .evaluate import cycle_errors, summarise
@@ -91,23 +92,100 @@ def cycle_theta0_deg(cs: CycleSet) -> float:
     return a - 720.0 * round((a + 360.0) / 720.0 - 0.5)
 
 
+#: The split of a recording long enough for it: training, validation cycles and the gap before the test cycles.
+DEFAULT_SPLIT = (100, 40, 10)
+#: Fewest unseen test cycles the default split must leave; a shorter recording gets :data:`SPLIT_FRACTIONS`.
+MIN_TEST_CYCLES = 10
+#: Fractions of the usable cycles that train, validate and make the gap when the default does not fit
+#: (rounded down); the rest, at least a quarter, are the unseen test cycles.
+SPLIT_FRACTIONS = (0.5, 0.2, 0.05)
+#: Fewest usable cycles a split is chosen for (5 training, 2 validation, 3 test cycles).
+MIN_SPLIT_CYCLES = 10
+#: The options that set a split (``crankpress train``), as the split errors name them.
+SPLIT_OPTIONS = "--train-cycles, --val-cycles and --gap"
+
+
+def split_counts(n: int) -> tuple[int, int, int]:
+    """``(n_train, n_val, gap)`` chosen for ``n`` usable cycles: :data:`DEFAULT_SPLIT` when it
+    leaves at least :data:`MIN_TEST_CYCLES` unseen test cycles, else :data:`SPLIT_FRACTIONS` of
+    ``n`` rounded down (60 cycles: 30, 12, 3, leaving 15 to test).
+
+    Raises
+    ------
+    ValueError
+        Fewer than :data:`MIN_SPLIT_CYCLES`, naming the options that would fit.
+    """
+    if n >= sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES:
+        return DEFAULT_SPLIT
+    if n < MIN_SPLIT_CYCLES:
+        raise ValueError(f"{plural(n, 'usable cycle')} are too few to choose a split (at least "
+                         f"{MIN_SPLIT_CYCLES}); {_fitting_advice(n)}")
+    n_train, n_val, gap = (int(f * n) for f in SPLIT_FRACTIONS)
+    return n_train, n_val, gap
+
+
+def _fitting_advice(n: int) -> str:
+    """What to do when a split does not fit ``n`` cycles: the options with values that fit, or
+    recording more cycles."""
+    if n < 3:  # one training, one validation, one test cycle
+        return "record more cycles (a split needs at least 3: one each to train, validate and test)"
+    if n >= MIN_SPLIT_CYCLES:
+        n_train, n_val, gap = split_counts(n)
+        tail = "; without the three options train chooses this split"
+    else:
+        n_train, n_val, gap, tail = n - 2, 1, 0, ""
+    return (f"give {SPLIT_OPTIONS} that fit, e.g. --train-cycles {n_train} --val-cycles {n_val} --gap {gap} "
+            f"(leaves {plural(n - n_train - n_val - gap, 'unseen test cycle')}{tail}), or record more cycles")
+
+
 @dataclass(frozen=True)
 class Split:
-    """Which cycles (indices into the CycleSet) train, validate and test."""
+    """Which cycles (indices into the CycleSet) train, validate and test; ``chosen``: the split
+    was chosen for the recording (:meth:`choose`), not given."""
 
     train: np.ndarray
     val: np.ndarray
     test: np.ndarray
+    chosen: bool = False
 
     @classmethod
-    def sequential(cls, n: int, n_train: int = 100, n_val: int = 40, gap: int = 10) -> Split:
+    def sequential(cls, n: int, n_train: int = DEFAULT_SPLIT[0], n_val: int = DEFAULT_SPLIT[1],
+                   gap: int = DEFAULT_SPLIT[2]) -> Split:
         """First ``n_train`` cycles train, the next ``n_val`` validate, the rest (after
-        ``gap``) are the unseen test cycles."""
+        ``gap``) are the unseen test cycles.
+
+        Raises
+        ------
+        ValueError
+            When they leave no test cycle, naming :data:`SPLIT_OPTIONS` with values that fit.
+        """
         if n_train + n_val + gap >= n:
-            raise ValueError(f"{n} cycles cannot hold {n_train} training + {n_val} validation cycles "
-                             "and leave any to test; record more cycles")
+            raise ValueError(f"{plural(n, 'cycle')} cannot hold {n_train} training + {n_val} validation cycles "
+                             f"and a gap of {gap} and leave any to test; {_fitting_advice(n)}")
         idx = np.arange(n)
         return cls(idx[:n_train], idx[n_train:n_train + n_val], idx[n_train + n_val + gap:])
+
+    @classmethod
+    def choose(cls, n: int, n_train: int | None = None, n_val: int | None = None, gap: int | None = None) -> Split:
+        """The split of ``n`` cycles: :func:`split_counts` when none of ``n_train``, ``n_val``,
+        ``gap`` is given (``chosen`` true), else :meth:`sequential` with the given ones and
+        :data:`DEFAULT_SPLIT` for the others (an error when they do not fit)."""
+        if n_train is None and n_val is None and gap is None:
+            return replace(cls.sequential(n, *split_counts(n)), chosen=True)
+        given = [d if v is None else v for v, d in zip((n_train, n_val, gap), DEFAULT_SPLIT, strict=True)]
+        return cls.sequential(n, *given)
+
+    def describe(self, n: int) -> str:
+        """``60 usable cycles: 30 training, 12 validation, gap 3, 15 unseen test cycles``; for a
+        chosen split other than the default, a second line says what the default needs."""
+        gap = n - len(self.train) - len(self.val) - len(self.test)
+        line = (f"{plural(n, 'usable cycle')}: {len(self.train)} training, {len(self.val)} validation, gap {gap}, "
+                f"{plural(len(self.test), 'unseen test cycle')}")
+        counts = (len(self.train), len(self.val), gap)
+        if self.chosen and counts != DEFAULT_SPLIT:
+            line += (f"\n  (chosen: the default {'/'.join(map(str, DEFAULT_SPLIT))} needs "
+                     f"{plural(sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES, 'cycle')}; or give {SPLIT_OPTIONS})")
+        return line
 
 
 @dataclass
@@ -225,7 +303,7 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
     configure, with RAGD on ``prior``, a key of :data:`PRIORS`).
     ``progress(label, epoch, train_rmse_bar, val_rmse_bar)``, ``label`` the method's label.
     """
-    split = split or Split.sequential(len(cs))
+    split = split or Split.choose(len(cs))
     u = input_arrays(cs, inputs)
     d = cs.merged_bar
     theta0 = cycle_theta0_deg(cs)
@@ -271,10 +349,12 @@ AUTO_PRIOR = "auto"
 class TrainSettings:
     """How :func:`train_recordings` trains: the network, RAGD and the split of every recording.
 
-    Each recording's cycles are split by :meth:`Split.sequential` (``train_cycles``,
-    ``val_cycles``, ``gap``); with several recordings the training cycles are presented in
-    interleaved blocks (:func:`crankpress.model.multi.multi_split`) and the networks are
-    scaled by :func:`crankpress.model.multi.grid_scaling` (``velocity_scale``). An epoch
+    Each recording's cycles are split by :meth:`Split.choose`: ``train_cycles``, ``val_cycles``
+    and ``gap`` (None: :data:`DEFAULT_SPLIT`'s), or, when none of them is given, the split
+    :func:`split_counts` chooses for that recording's cycles; with several recordings the
+    training cycles are presented in interleaved blocks
+    (:func:`crankpress.model.multi.multi_split`) and the networks are scaled by
+    :func:`crankpress.model.multi.grid_scaling` (``velocity_scale``). An epoch
     presents ``block_cycles`` cycles (``schedule="rotate"``) or every training cycle
     (``"repeat"``). ``prior``: an :class:`EstimatorKind` of :data:`PRIORS`, None (no prior)
     or :data:`AUTO_PRIOR`. ``holdout``: index of a recording (of three or more) that is not
@@ -286,9 +366,9 @@ class TrainSettings:
     input_delay: int = NarxConfig.input_delay
     output_delay: int = NarxConfig.output_delay
     epochs: int = RagdConfig.n_epochs
-    train_cycles: int = 100
-    val_cycles: int = 40
-    gap: int = 10
+    train_cycles: int | None = None
+    val_cycles: int | None = None
+    gap: int | None = None
     block_cycles: int = RagdConfig.cycles_per_epoch
     schedule: str = RagdConfig.block_schedule
     mu: float = RagdConfig.mu_v
@@ -306,7 +386,7 @@ class TrainSettings:
         if self.prior != AUTO_PRIOR and self.prior not in PRIORS:
             raise ValueError(f"prior must be one of {', '.join(map(prior_cli, PRIORS))} or {AUTO_PRIOR}, "
                              f"got {self.prior!r}")
-        if self.gap < 0:
+        if self.gap is not None and self.gap < 0:
             raise ValueError(f"gap must be >= 0 cycles, got {self.gap}")
 
     def prior_for(self, n_recordings: int) -> EstimatorKind | None:
@@ -432,7 +512,7 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     if len(sets) == 1:  # one operating point: the single-recording protocol
         cs = sets[0]
         try:
-            split = Split.sequential(len(cs), s.train_cycles, s.val_cycles, s.gap)
+            split = Split.choose(len(cs), s.train_cycles, s.val_cycles, s.gap)
         except ValueError as exc:
             raise ValueError(f"{where[0]}: {exc}") from None
         parts, scaling = [split], None
@@ -463,8 +543,43 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     if len(sets) > 1:  # the per-recording cycle lists are in "recordings"
         for k in ("train_cycles", "val_cycles", "test_cycles"):
             bundle.provenance.pop(k)
+    bundle.provenance[VALIDATION_KEY] = validation_scores(bundle, sets, [p.val for p in parts])
     out.bundle = bundle
     return out
+
+
+#: Provenance key of every method's score on the validation cycles (:func:`validation_scores`).
+VALIDATION_KEY = "validation"
+
+
+def validation_scores(bundle: Bundle, sets: Sequence[CycleSet], indices: Sequence[np.ndarray]) -> dict[str, Any]:
+    """Every method's :func:`~crankpress.model.evaluate.rank_value` on the validation cycles
+    ``indices[i]`` of ``sets[i]`` (pooled; closed loop over each recording), as plain data:
+    ``{"figure": ..., "cycles": n, "scores": {label: value or None}}``. The best of them
+    (:func:`~crankpress.model.evaluate.best_method`) is the row to trust: chosen on cycles
+    that neither trained nor test."""
+    from .evaluate import RANK_FIGURE, rank_value
+    from .multi import evaluate_points
+
+    per_point, pooled = evaluate_points(bundle, sets, indices)
+    summaries = pooled if pooled is not None else per_point[0]
+    scores = {label_of(k): rank_value(v) for k, v in summaries.items()}
+    return {"figure": ".".join(RANK_FIGURE), "cycles": int(sum(len(i) for i in indices)),
+            "scores": {k: (v if np.isfinite(v) else None) for k, v in scores.items()}}
+
+
+def validation_of(bundle: Bundle) -> dict[EstimatorKey, float | None] | None:
+    """The bundle's validation scores by its keys (:func:`validation_scores`); None for a model
+    trained before they were stored, or with scores of none of its methods."""
+    doc = bundle.provenance.get(VALIDATION_KEY) if isinstance(bundle.provenance, dict) else None
+    scores = doc.get("scores") if isinstance(doc, dict) else None
+    if not isinstance(scores, dict):
+        return None
+    out: dict[EstimatorKey, float | None] = {}
+    for key in bundle.estimators:
+        v = scores.get(label_of(key))
+        out[key] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    return out if any(v is not None for v in out.values()) else None
 
 
 def predictions(bundle: Bundle, cs: CycleSet) -> dict[EstimatorKey, np.ndarray]:

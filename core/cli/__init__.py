@@ -218,7 +218,8 @@ def _run(argv: Sequence[str] | None) -> int:
         if is_internal_error(exc):
             print(f"error: {internal_error_line(line, args.command, paths)}", file=sys.stderr)
             return INTERNAL_ERROR_STATUS
-        named = [v for v in vars(args).values() if isinstance(v, Path) and (str(v) in line or v.name in line)]
+        named = [v for vs in vars(args).values() for v in (vs if isinstance(vs, list) else [vs])
+                 if isinstance(v, Path) and (str(v) in line or v.name in line)]
         if paths and not line.startswith("-") and not named:
             line = f"{', '.join(paths)}: {line}"  # an error from deep inside: name what was being read
         print(f"error: {line}", file=sys.stderr)

@@ -112,19 +112,23 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output-delay", type=POSITIVE_INT, default=NarxConfig.output_delay,
                    help="fed-back output delays l (default %(default)s)")
     p.add_argument("--epochs", type=POSITIVE_INT, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
-    p.add_argument("--train-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_train"),
-                   help="training cycles (default %(default)s); with --schedule repeat they are the one block of "
-                        "every epoch")
+    chosen = "; without --train-cycles, --val-cycles and --gap a recording too short for the default gets a split " \
+             "that fits (docs/model.md)"
+    p.add_argument("--train-cycles", type=POSITIVE_INT, default=None,
+                   help=f"training cycles (default {_default(Split.sequential, 'n_train')}{chosen}); with --schedule "
+                        "repeat they are the one block of every epoch")
     p.add_argument("--schedule", choices=("repeat", "rotate"), default=RagdConfig.block_schedule,
                    help="rotate: epoch e presents block e mod n_blocks of the training cycles, blocks "
                         "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
                         "--train-cycles 10); default %(default)s; see docs/results.md for both")
     p.add_argument("--block-cycles", type=POSITIVE_INT, default=RagdConfig.cycles_per_epoch,
                    help="cycles per block with --schedule rotate (default %(default)s)")
-    p.add_argument("--val-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_val"),
-                   help="validation cycles for epoch selection (default %(default)s)")
-    p.add_argument("--gap", type=NON_NEGATIVE_INT, default=_default(Split.sequential, "gap"),
-                   help="cycles left out between validation and the unseen test cycles (default %(default)s)")
+    p.add_argument("--val-cycles", type=POSITIVE_INT, default=None,
+                   help="validation cycles for epoch selection and the best row of the table (default "
+                        f"{_default(Split.sequential, 'n_val')}, see --train-cycles)")
+    p.add_argument("--gap", type=NON_NEGATIVE_INT, default=None,
+                   help="cycles left out between validation and the unseen test cycles (default "
+                        f"{_default(Split.sequential, 'gap')}, see --train-cycles)")
     p.add_argument("--mu", type=POSITIVE_FLOAT, default=RagdConfig.mu_v,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
@@ -201,7 +205,10 @@ def training_cost(args: argparse.Namespace) -> tuple[float, float]:
     n_inputs = len(args.inputs)
     n = 1 + n_inputs * (args.input_delay + 1) + args.output_delay
     terms = (args.output_delay + 1) * n * (args.hidden + 1)
-    per_epoch = args.train_cycles if args.schedule == "repeat" else min(args.block_cycles, args.train_cycles)
+    from ..model.workflow import DEFAULT_SPLIT
+
+    train = DEFAULT_SPLIT[0] if args.train_cycles is None else args.train_cycles  # a chosen split: at most that
+    per_epoch = train if args.schedule == "repeat" else min(args.block_cycles, train)
     seconds = args.epochs * per_epoch * SAMPLES_PER_CYCLE * terms / RAGD_TERMS_PER_S
     return seconds, 3 * 8.0 * terms  # the derivatives, their previous values and the sums of an epoch
 
@@ -233,7 +240,7 @@ def check_training_cost(args: argparse.Namespace) -> None:
 def run_train(args: argparse.Namespace) -> int:
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
-    from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
+    from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings, validation_of
     from ..process.dataset import load_cycles
     from ..recording.output import check_output
 
@@ -267,7 +274,9 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"\nwrote {path} (best epoch {bundle.best_epoch} of {args.epochs}); "
           f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
     per_point, pooled = evaluate_points(bundle, sets, [p.test for p in t.parts])
-    print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text")
+    print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text",
+                       validation=validation_of(bundle))
+    print(best_text(validation_of(bundle)))
     print(PAPER_NOTE)
     return 0
 
@@ -275,14 +284,12 @@ def run_train(args: argparse.Namespace) -> int:
 def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> None:
     """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
     if len(files) == 1:
-        split = t.split
-        print(f"{files[0]}: {len(t.cycles)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
-              f"testing on {len(split.test)} unseen cycles; inputs {', '.join(inputs)}")
+        print(f"{files[0]} ({test_point_text(t.cycles)}); inputs {', '.join(inputs)}")
+        print(t.split.describe(len(t.cycles)))
         return
     for i, (f, c, part) in enumerate(zip(files, t.sets, t.parts, strict=True)):
-        role = "held out: validation" if i == t.holdout else f"training on {len(part.train)}, validating on"
-        print(f"{f} ({test_point_text(c)}): {len(c)} cycles; {role} {len(part.val)}, "
-              f"testing on {len(part.test)} unseen cycles")
+        role = ", held out (no training cycles)" if i == t.holdout else ""
+        print(f"{f} ({test_point_text(c)}){role}: {part.describe(len(c))}")
     print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
           f"validating on {len(t.split.val)}; inputs {', '.join(inputs)}; velocity scaled by the mean speed")
 
@@ -296,23 +303,48 @@ def validity_text(validity: dict[str, Any]) -> str:
 
 def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], counts: Sequence[int],
                        which: str | Sequence[str], per_point: Sequence[Summaries], pooled: Summaries | None, fmt: str,
-                       head: str = "", flagged: Sequence[int] | None = None) -> None:
+                       head: str = "", flagged: Sequence[int] | None = None,
+                       validation: dict[EstimatorKey, float | None] | None = None) -> None:
     """A table per recording (its operating point and scored cycle count, and how many of them
-    lie outside the model's validity range when ``flagged`` says), then the pooled one."""
+    lie outside the model's validity range when ``flagged`` says), then the pooled one; with
+    ``validation`` (:func:`~crankpress.model.workflow.validation_of`) each table has its column
+    and marks the best row on the validation cycles."""
     from ..model.evaluate import format_table
+    from ..wording import plural
 
     for i, (f, cs, n, summ) in enumerate(zip(files, sets, counts, per_point, strict=True)):
         label = which if isinstance(which, str) else which[i]
         outside = f", {flagged[i]} of them outside the model's validity range (see the warning)" \
             if flagged is not None and flagged[i] else ""
-        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {n} {label} cycles{outside}")
-        print(format_table(summ, fmt))
+        scored = f"all {plural(n, 'cycle')}" if label == "all" else plural(n, f"{label} cycle")
+        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {scored}{outside}")
+        print(format_table(summ, fmt, validation=validation))
     if len(files) > 1:
         if pooled is None:
             print("pooled: not shown (the recordings indicate different cylinders)")
         else:
-            print(f"pooled over {len(files)} recordings: {sum(counts)} cycles")
-            print(format_table(pooled, fmt))
+            print(f"pooled over {len(files)} recordings: {plural(sum(counts), 'cycle')}")
+            print(format_table(pooled, fmt, validation=validation))
+
+
+def best_text(validation: dict[EstimatorKey, float | None] | None) -> str:
+    """``best on the validation cycles: lagged inverse (0.14 %); the default model RAGD: 6.21 %``
+    (the :data:`~crankpress.model.evaluate.RANK_FIGURE`, mean abs Pmax error), or why no row is marked."""
+    from ..model.estimator import EstimatorKind, label_of
+    from ..model.evaluate import best_method
+
+    if validation is None:
+        return ("best row: not marked (the model stores no validation scores: trained by an older crankpress; "
+                "retrain it to have them)")
+    best = best_method(validation)
+    if best is None:
+        return "best row: not marked (no method has a finite score on the validation cycles)"
+    line = f"best on the validation cycles: {label_of(best)} ({validation[best]:.2f} %)"
+    ragd = validation.get(EstimatorKind.RAGD)
+    if best == EstimatorKind.RAGD:
+        return line + ", the default model"
+    ragd_text = "-" if ragd is None else f"{ragd:.2f} %"
+    return line + f"; the default model {label_of(EstimatorKind.RAGD)}: {ragd_text}"
 
 
 def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None = None) -> np.ndarray:
@@ -384,10 +416,10 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="score a trained model and its baselines on a processed recording",
         description=(
             "Reconstruct the pressure of every cycle of a processed recording closed loop and "
-            "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
+            "score it per cycle and cylinder: Pmax error (%), angle-of-Pmax error (deg) and "
             "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
             "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
-            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %%) and of MFB50 "
+            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %) and of MFB50 "
             "(deg) per cylinder cycle. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
@@ -419,7 +451,7 @@ def scored_index(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, str]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     from ..model.multi import evaluate_points
-    from ..model.workflow import load_bundle
+    from ..model.workflow import load_bundle, validation_of
     from ..process.dataset import load_cycles
 
     bundle = load_bundle(args.model)
@@ -430,7 +462,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
     print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
                        pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ",
-                       flagged=[int(fl[i].sum()) for fl, (i, _) in zip(flags, scored, strict=True)])
+                       flagged=[int(fl[i].sum()) for fl, (i, _) in zip(flags, scored, strict=True)],
+                       validation=validation_of(bundle))
+    print(best_text(validation_of(bundle)))
     print(PAPER_NOTE)
     return 0
 
