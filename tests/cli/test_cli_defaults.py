@@ -25,7 +25,7 @@ from crankpress.cli import study as study_module
 from crankpress.cli.study import StudySettings
 from crankpress.model.narx import NarxConfig
 from crankpress.model.ragd import RagdConfig
-from crankpress.model.workflow import Split, train_bundle
+from crankpress.model.workflow import DEFAULT_SPLIT, Split, train_bundle
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.offline import process_recording
 from crankpress.process.pipeline import PipelineConfig
@@ -60,9 +60,10 @@ def test_train_defaults_are_the_model_configs():
     assert a.block_cycles == field(RagdConfig, "cycles_per_epoch")
     assert a.mu == field(RagdConfig, "mu_v") == field(RagdConfig, "mu_w")
     assert a.seed == field(RagdConfig, "seed")
-    assert a.train_cycles == kw(Split.sequential, "n_train")
-    assert a.val_cycles == kw(Split.sequential, "n_val")
-    assert a.gap == kw(Split.sequential, "gap")
+    # not given: the split is chosen (Split.choose), the default split on a long recording
+    assert (a.train_cycles, a.val_cycles, a.gap) == (None, None, None)
+    assert DEFAULT_SPLIT == (kw(Split.sequential, "n_train"), kw(Split.sequential, "n_val"), kw(Split.sequential, "gap"))
+    assert Split.choose(sum(DEFAULT_SPLIT) + 100).test.size == 100
     assert a.inputs == kw(train_bundle, "inputs")
 
 
@@ -70,9 +71,10 @@ def test_train_defaults_are_the_documented_protocol():
     """docs/model.md: the defaults follow `crankpress study` (100 rotating cycles, 1000 epochs)."""
     a = parse("train", "p.mcap", "-o", "m")
     s = StudySettings()
-    assert (a.epochs, a.schedule, a.train_cycles, a.block_cycles, a.val_cycles) == \
+    train_cycles, val_cycles, gap = DEFAULT_SPLIT  # the split of a recording long enough for it
+    assert (a.epochs, a.schedule, train_cycles, a.block_cycles, val_cycles) == \
         (s.epochs, s.schedule, s.train_cycles, s.block_cycles, s.val_cycles)
-    assert a.train_cycles + a.val_cycles + a.gap == s.test_from
+    assert train_cycles + val_cycles + gap == s.test_from
     assert (a.hidden, a.input_delay, a.output_delay, a.mu) == (s.hidden, s.input_delay, s.output_delay, s.mu)
 
 

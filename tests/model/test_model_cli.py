@@ -41,7 +41,7 @@ def test_evaluate_scores_only_unseen_cycles(trained, capsys):
     assert f"{len(cs) - 20} unseen cycles" in out
     for method in ("RAGD", "teacher forced", "physical inverse", "average cycle", "inverse model"):
         assert method in out
-    assert "mean abs IMEP err %" in out and "mean abs MFB50 err deg" in out
+    assert "net IMEP err" in out and "MFB50 err" in out and "abs %" in out and "abs deg" in out
     summaries, _ = evaluate(load_bundle(trained / "m.json"), cs)
     assert summaries[EstimatorKind.AVERAGE_CYCLE]["pmax_err_pct"]["mean_abs"] > 2  # it carries no cycle information
 

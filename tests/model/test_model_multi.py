@@ -63,11 +63,12 @@ def model(points):
 
 
 def _table_row(text: str, header: str, method=EstimatorKind.RAGD) -> list:
-    """Numbers of ``method``'s row in the table printed after the line starting ``header``."""
+    """Numbers of ``method``'s row in the table printed after the line starting ``header``, after
+    its validation column (the row marked ``*`` or not)."""
     lines = text.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(header))
-    row = next(line for line in lines[start + 1:] if line.strip().startswith(method.label))
-    return [float(v) for v in row.strip()[len(method.label):].split()]
+    row = next(line for line in lines[start + 1:] if line.lstrip("* ").startswith(method.label))
+    return [float("nan") if v == "-" else float(v) for v in row.lstrip("* ")[len(method.label):].split()[1:]]
 
 
 @pytest.mark.slow
@@ -131,7 +132,7 @@ def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, cap
     bundle = load_bundle(model)
     inside, t1 = load_cycles(d / "inside_p.mcap"), load_cycles(d / "t1_p.mcap")
     n_unseen = len(t1) - N_TRAIN - N_VAL
-    assert f"m.json on inside_p.mcap (1200 rpm, 14 Nm): {len(inside)} all cycles" in cap.out
+    assert f"m.json on inside_p.mcap (1200 rpm, 14 Nm): all {len(inside)} cycles" in cap.out
     assert f"m.json on t1_p.mcap (1000 rpm, 20 Nm): {n_unseen} unseen cycles" in cap.out
     assert f"pooled over 2 recordings: {len(inside) + n_unseen} cycles" in cap.out
     s_in, e_in = evaluate(bundle, inside)
@@ -264,7 +265,7 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     cs = load_cycles(tmp_path / "inside_p.mcap")
     assert cs.metadata["test_point"]["speed_rpm"] == 1200.0
     assert cs.engine.geometry.bore_m == pytest.approx(ENGINE["bore_m"], rel=1e-12)
-    assert f"m.json on inside_p.mcap (1200 rpm, 14 Nm): {len(cs)} all cycles" in cap.out
+    assert f"m.json on inside_p.mcap (1200 rpm, 14 Nm): all {len(cs)} cycles" in cap.out
     bundle = load_bundle(tmp_path / "m.json")
     s, _ = evaluate(bundle, cs)
     want = s[EstimatorKind.RAGD]["pmax_err_pct"]["mean_abs"]

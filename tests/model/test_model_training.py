@@ -78,7 +78,9 @@ def test_baselines_run(data):
     table = format_table({name: summarise(cycle_errors(p, d[16:]))
                           for name, p in [("teacher forced", p_tf), ("inverse", p_inv),
                                           ("average", avg)]})
-    assert "average" in table and table.count("\n") == 4
+    blocks = table.split("\n\n")  # header, separator and three rows each, no line wider than 100
+    assert "average" in table and len(blocks) > 1 and all(b.count("\n") == 4 for b in blocks)
+    assert max(len(line) for line in table.splitlines()) <= 100
     # the physical inverse is good away from TDC: better than nothing
     assert summarise(cycle_errors(p_inv, d[16:]))["pmax_corr"] > 0.0
 
