@@ -176,16 +176,20 @@ class Split:
         return cls.sequential(n, *given)
 
     def describe(self, n: int) -> str:
-        """``60 usable cycles: 30 training, 12 validation, gap 3, 15 unseen test cycles``; for a
-        chosen split other than the default, a second line says what the default needs."""
+        """``60 usable cycles: 30 training, 12 validation, gap 3, 15 unseen test cycles``."""
         gap = n - len(self.train) - len(self.val) - len(self.test)
-        line = (f"{plural(n, 'usable cycle')}: {len(self.train)} training, {len(self.val)} validation, gap {gap}, "
+        return (f"{plural(n, 'usable cycle')}: {len(self.train)} training, {len(self.val)} validation, gap {gap}, "
                 f"{plural(len(self.test), 'unseen test cycle')}")
-        counts = (len(self.train), len(self.val), gap)
-        if self.chosen and counts != DEFAULT_SPLIT:
-            line += (f"\n  (chosen: the default {'/'.join(map(str, DEFAULT_SPLIT))} needs "
-                     f"{plural(sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES, 'cycle')}; or give {SPLIT_OPTIONS})")
-        return line
+
+    def departs(self, n: int) -> bool:
+        """Chosen for ``n`` cycles, and other than :data:`DEFAULT_SPLIT` (:data:`CHOSEN_NOTE` says why)."""
+        gap = n - len(self.train) - len(self.val) - len(self.test)
+        return self.chosen and (len(self.train), len(self.val), gap) != DEFAULT_SPLIT
+
+
+#: What a split that :meth:`Split.departs` from the default is shown with.
+CHOSEN_NOTE = (f"(chosen: the default {'/'.join(map(str, DEFAULT_SPLIT))} needs "
+               f"{plural(sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES, 'cycle')}; or give {SPLIT_OPTIONS})")
 
 
 @dataclass

@@ -264,7 +264,7 @@ def run_train(args: argparse.Namespace) -> int:
     def announce(t: Training) -> None:
         print_split(files, t, args.inputs)
         if t.prior is not None:
-            print(f"RAGD learns on a prior: {PRIORS[t.prior]}")
+            print(f"RAGD learns on a prior:\n  {PRIORS[t.prior]}")
 
     t = train_recordings(sets, settings, names=[f.name for f in files], progress=_progress_bar(args.epochs, args.quiet),
                          announce=announce)
@@ -283,15 +283,26 @@ def run_train(args: argparse.Namespace) -> int:
 
 def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> None:
     """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
+    from ..model.workflow import CHOSEN_NOTE
+
     if len(files) == 1:
         print(f"{files[0]} ({test_point_text(t.cycles)}); inputs {', '.join(inputs)}")
         print(t.split.describe(len(t.cycles)))
-        return
-    for i, (f, c, part) in enumerate(zip(files, t.sets, t.parts, strict=True)):
-        role = ", held out (no training cycles)" if i == t.holdout else ""
-        print(f"{f} ({test_point_text(c)}){role}: {part.describe(len(c))}")
-    print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
-          f"validating on {len(t.split.val)}; inputs {', '.join(inputs)}; velocity scaled by the mean speed")
+    else:  # a row per recording: its cycles as Split.describe counts them
+        names = [f"{f} ({test_point_text(c)})" + (", held out" if i == t.holdout else "")
+                 for i, (f, c) in enumerate(zip(files, t.sets, strict=True))]
+        heads = ("usable", "training", "validation", "gap", "unseen test")
+        w = max(len(n) for n in ["recording", *names])
+        print("recording".ljust(w) + "".join(f"  {h}" for h in heads) + " cycles")
+        for name, c, part in zip(names, t.sets, t.parts, strict=True):
+            gap = len(c) - len(part.train) - len(part.val) - len(part.test)
+            counts = (len(c), len(part.train), len(part.val), gap, len(part.test))
+            print(name.ljust(w) + "".join(f"  {v:>{len(h)}}" for v, h in zip(counts, heads, strict=True)))
+    if any(part.departs(len(c)) for c, part in zip(t.sets, t.parts, strict=True)):
+        print(f"  {CHOSEN_NOTE}")
+    if len(files) > 1:
+        print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
+              f"validating on {len(t.split.val)};\n  inputs {', '.join(inputs)}; velocity scaled by the mean speed")
 
 
 def validity_text(validity: dict[str, Any]) -> str:

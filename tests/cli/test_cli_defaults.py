@@ -62,7 +62,7 @@ def test_train_defaults_are_the_model_configs():
     assert a.seed == field(RagdConfig, "seed")
     # not given: the split is chosen (Split.choose), the default split on a long recording
     assert (a.train_cycles, a.val_cycles, a.gap) == (None, None, None)
-    assert DEFAULT_SPLIT == (kw(Split.sequential, "n_train"), kw(Split.sequential, "n_val"), kw(Split.sequential, "gap"))
+    assert DEFAULT_SPLIT == tuple(kw(Split.sequential, k) for k in ("n_train", "n_val", "gap"))
     assert Split.choose(sum(DEFAULT_SPLIT) + 100).test.size == 100
     assert a.inputs == kw(train_bundle, "inputs")
 

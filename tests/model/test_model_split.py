@@ -18,6 +18,7 @@ from crankpress.cli.study import ROWS, StudySettings, job_settings
 from crankpress.model.estimator import EstimatorKind
 from crankpress.model.evaluate import BEST_MARK, best_method, cycle_errors, format_table, rank_value, summarise
 from crankpress.model.workflow import (
+    CHOSEN_NOTE,
     DEFAULT_SPLIT,
     MIN_SPLIT_CYCLES,
     MIN_TEST_CYCLES,
@@ -51,12 +52,15 @@ def test_a_split_is_chosen_that_fits_every_recording_from_the_minimum():
 
 def test_sixty_cycles_say_the_split_and_what_the_default_needs():
     assert split_counts(60) == (30, 12, 3)
-    text = Split.choose(60).describe(60)
-    assert text.splitlines()[0] == "60 usable cycles: 30 training, 12 validation, gap 3, 15 unseen test cycles"
-    assert "the default 100/40/10 needs 160 cycles" in text and "--train-cycles" in text
-    assert all(len(line) <= MAX_LINE_CHARS for line in text.splitlines())
-    long = Split.choose(400).describe(400)  # the default itself: one line, nothing to explain
-    assert long == "400 usable cycles: 100 training, 40 validation, gap 10, 250 unseen test cycles"
+    split = Split.choose(60)
+    assert split.describe(60) == "60 usable cycles: 30 training, 12 validation, gap 3, 15 unseen test cycles"
+    assert split.departs(60) and not Split.choose(60, 30, 12, 3).departs(60)  # the same split, given
+    assert CHOSEN_NOTE == ("(chosen: the default 100/40/10 needs 160 cycles; or give --train-cycles, --val-cycles "
+                           "and --gap)")
+    assert len(CHOSEN_NOTE) + 2 <= MAX_LINE_CHARS  # printed indented under the split
+    long = Split.choose(400)  # the default itself: nothing to explain
+    assert long.describe(400) == "400 usable cycles: 100 training, 40 validation, gap 10, 250 unseen test cycles"
+    assert long.chosen and not long.departs(400)
 
 
 @pytest.mark.parametrize("n", range(3, MIN_SPLIT_CYCLES))
