@@ -145,3 +145,16 @@ def test_a_given_split_that_does_not_fit_names_the_options_and_its_advice_trains
     assert main(["train", str(path), "-o", "advised", *advice, *FAST]) == 0
     out = capsys.readouterr().out
     assert _split_line(len(load_cycles(path))) in out.splitlines() and "(chosen" not in out
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate", "predict"])
+def test_help_says_percent_once(command, capsys):
+    """argparse formats help strings, not descriptions: a description's "%%" is printed as is."""
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = capsys.readouterr().out
+    assert "%%" not in out and "%(" not in out
+    if command == "evaluate":
+        assert "Pmax error (%)" in out and "net IMEP (bar, %)" in out
+    if command == "train":  # the split options say what happens when none is given
+        assert "a split that fits" in " ".join(out.split())
