@@ -238,7 +238,7 @@ def run_demo(args: argparse.Namespace) -> int:
     model_path = out / f"model_va_{args.effort}.json"
     if model_path.exists():
         bundle = load_bundle(model_path)
-        split = Split.sequential(len(train_cs), settings.train_cycles, settings.val_cycles, settings.gap)
+        split = Split.choose(len(train_cs), settings.train_cycles, settings.val_cycles, settings.gap)
         print(f"  reusing {model_path} (delete it to train anew)")
     else:
         t = train_recordings([train_cs], settings, names=[processed[0].name],
@@ -326,7 +326,7 @@ def _multi_stage(args: argparse.Namespace, out: Path, grid: Sequence[tuple[float
         bundle = None
     if bundle is not None:
         print(f"  reusing {model_path} (delete it to train anew)")
-        parts = [Split.sequential(len(c), settings.train_cycles, settings.val_cycles, settings.gap) for c in sets]
+        parts = [Split.choose(len(c), settings.train_cycles, settings.val_cycles, settings.gap) for c in sets]
     else:
         t = train_recordings(sets, settings, names=[p.name for p in paths], progress=_progress_bar(epochs, args.quiet))
         bundle, parts = t.trained, t.parts
