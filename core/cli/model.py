@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 Summaries = dict["EstimatorKey", dict[str, Any]]
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
-              "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
+              "1.7 deg;\n  measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
 
 
 def _inputs(text: str) -> tuple[str, ...]:

@@ -71,8 +71,8 @@ def here(rec, monkeypatch):
 
 
 def _table_lines(out: str) -> list[str]:
-    """Every line but the paper's figures (one sentence, not a table)."""
-    return [line for line in out.splitlines() if not line.startswith("paper (")]
+    """Every line printed: the split, the tables, their summary and the paper's figures."""
+    return out.splitlines()
 
 
 @pytest.mark.slow
