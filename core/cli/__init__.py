@@ -39,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
+    from .plot import COMMANDS as PLOT
     from .process import COMMANDS as PROCESS
     from .record import add_import, add_record, add_sim_config
     from .recordings import add_info, add_recover
@@ -56,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ:
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)
@@ -235,7 +236,8 @@ def _run(argv: Sequence[str] | None) -> int:
         if is_internal_error(exc):
             print(f"error: {internal_error_line(line, args.command, paths)}", file=sys.stderr)
             return INTERNAL_ERROR_STATUS
-        named = [v for v in vars(args).values() if isinstance(v, Path) and (str(v) in line or v.name in line)]
+        named = [v for vs in vars(args).values() for v in (vs if isinstance(vs, list) else [vs])
+                 if isinstance(v, Path) and (str(v) in line or v.name in line)]
         if paths and not line.startswith("-") and not named:
             line = f"{', '.join(paths)}: {line}"  # an error from deep inside: name what was being read
         print(f"error: {line}", file=sys.stderr)

@@ -20,8 +20,10 @@ from .options import (
     add_input,
     add_inputs,
     add_output,
+    add_overwrite,
     add_quiet,
     add_write_options,
+    beside_input,
 )
 
 if TYPE_CHECKING:
@@ -34,7 +36,7 @@ if TYPE_CHECKING:
 Summaries = dict["EstimatorKey", dict[str, Any]]
 
 PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesised acceleration 5.3 % / "
-              "1.7 deg; measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
+              "1.7 deg;\n  measured acceleration within ~10 % / +-2 deg; target 4 % / +-2 deg")
 
 
 def _inputs(text: str) -> tuple[str, ...]:
@@ -97,7 +99,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     add_inputs(p, "files", expects="a processed .mcap recording",
                help="processed recordings (from `crankpress process`), each one operating point; several "
                     "files or a quoted glob pattern train one model across them")
-    add_output(p, "model stem (writes STEM.json, STEM.npz, ...)", required=True)
+    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; default: beside the first recording, "
+                  f"x.mcap -> {default_output_stem(Path('x.mcap')).as_posix()}.json, ...)")
+    add_overwrite(p)
     p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
                    help="with three or more recordings: one of them that is not trained on; its first "
                         "--val-cycles cycles join the validation cycles that choose the epoch (default: none)")
@@ -112,19 +116,23 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output-delay", type=POSITIVE_INT, default=NarxConfig.output_delay,
                    help="fed-back output delays l (default %(default)s)")
     p.add_argument("--epochs", type=POSITIVE_INT, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
-    p.add_argument("--train-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_train"),
-                   help="training cycles (default %(default)s); with --schedule repeat they are the one block of "
-                        "every epoch")
+    chosen = "; without --train-cycles, --val-cycles and --gap a recording too short for the default gets a split " \
+             "that fits (docs/model.md)"
+    p.add_argument("--train-cycles", type=POSITIVE_INT, default=None,
+                   help=f"training cycles (default {_default(Split.sequential, 'n_train')}{chosen}); with --schedule "
+                        "repeat they are the one block of every epoch")
     p.add_argument("--schedule", choices=("repeat", "rotate"), default=RagdConfig.block_schedule,
                    help="rotate: epoch e presents block e mod n_blocks of the training cycles, blocks "
                         "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
                         "--train-cycles 10); default %(default)s; see docs/results.md for both")
     p.add_argument("--block-cycles", type=POSITIVE_INT, default=RagdConfig.cycles_per_epoch,
                    help="cycles per block with --schedule rotate (default %(default)s)")
-    p.add_argument("--val-cycles", type=POSITIVE_INT, default=_default(Split.sequential, "n_val"),
-                   help="validation cycles for epoch selection (default %(default)s)")
-    p.add_argument("--gap", type=NON_NEGATIVE_INT, default=_default(Split.sequential, "gap"),
-                   help="cycles left out between validation and the unseen test cycles (default %(default)s)")
+    p.add_argument("--val-cycles", type=POSITIVE_INT, default=None,
+                   help="validation cycles for epoch selection and the best row of the table (default "
+                        f"{_default(Split.sequential, 'n_val')}, see --train-cycles)")
+    p.add_argument("--gap", type=NON_NEGATIVE_INT, default=None,
+                   help="cycles left out between validation and the unseen test cycles (default "
+                        f"{_default(Split.sequential, 'gap')}, see --train-cycles)")
     p.add_argument("--mu", type=POSITIVE_FLOAT, default=RagdConfig.mu_v,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
     p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
@@ -201,7 +209,10 @@ def training_cost(args: argparse.Namespace) -> tuple[float, float]:
     n_inputs = len(args.inputs)
     n = 1 + n_inputs * (args.input_delay + 1) + args.output_delay
     terms = (args.output_delay + 1) * n * (args.hidden + 1)
-    per_epoch = args.train_cycles if args.schedule == "repeat" else min(args.block_cycles, args.train_cycles)
+    from ..model.workflow import DEFAULT_SPLIT
+
+    train = DEFAULT_SPLIT[0] if args.train_cycles is None else args.train_cycles  # a chosen split: at most that
+    per_epoch = train if args.schedule == "repeat" else min(args.block_cycles, train)
     seconds = args.epochs * per_epoch * SAMPLES_PER_CYCLE * terms / RAGD_TERMS_PER_S
     return seconds, 3 * 8.0 * terms  # the derivatives, their previous values and the sums of an epoch
 
@@ -230,22 +241,33 @@ def check_training_cost(args: argparse.Namespace) -> None:
         print(f"note: {sizes}: the training will take about {seconds / 3600:.1f} h")
 
 
+#: The default names' tags: ``x.mcap`` -> model ``x_model.json`` (train), ``x_pred.mcap`` (predict).
+MODEL_TAG = "_model"
+
+
+def default_output_stem(first: Path) -> Path:
+    """``train``'s default model stem: beside its first recording, ``x.mcap`` -> ``x_model``
+    (the bundle's main file ``x_model.json``)."""
+    from ..recording.output import OutputKind, default_output
+
+    return default_output(first, OutputKind.MODEL, MODEL_TAG).with_suffix("")
+
+
 def run_train(args: argparse.Namespace) -> int:
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
-    from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
+    from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings, validation_of
     from ..process.dataset import load_cycles
-    from ..recording.output import check_output
+    from ..recording.output import OutputKind, check_output
 
     files = list(args.files)
     check_distinct(files)
     check_training_cost(args)
     settings = train_settings(args)
+    if args.output is None:
+        args.output = default_output_stem(files[0])
     for path in bundle_paths(args.output):
-        try:
-            check_output(path, inputs=tuple(files), what="a model")
-        except FileExistsError:
-            raise FileExistsError(f"{path} exists; choose another -o stem") from None
+        check_output(path, inputs=tuple(files), overwrite=args.overwrite, what=OutputKind.MODEL)
     from ..recording.output import declare_output
     from .viewer import check_viewer_save
 
@@ -257,34 +279,45 @@ def run_train(args: argparse.Namespace) -> int:
     def announce(t: Training) -> None:
         print_split(files, t, args.inputs)
         if t.prior is not None:
-            print(f"RAGD learns on a prior: {PRIORS[t.prior]}")
+            print(f"RAGD learns on a prior:\n  {PRIORS[t.prior]}")
 
     t = train_recordings(sets, settings, names=[f.name for f in files], progress=_progress_bar(args.epochs, args.quiet),
                          announce=announce)
     bundle = t.trained
-    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=False)
+    path = save_bundle(args.output, bundle, sources=tuple(files), overwrite=args.overwrite)
     show_training(args, bundle, sets[0], t.parts[0].test, path.stem)
     print(f"\nwrote {path} (best epoch {bundle.best_epoch} of {args.epochs}); "
           f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
     per_point, pooled = evaluate_points(bundle, sets, [p.test for p in t.parts])
-    print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text")
+    print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text",
+                       validation=validation_of(bundle))
+    print(best_text(validation_of(bundle)))
     print(PAPER_NOTE)
     return 0
 
 
 def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> None:
     """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
+    from ..model.workflow import CHOSEN_NOTE
+
     if len(files) == 1:
-        split = t.split
-        print(f"{files[0]}: {len(t.cycles)} cycles; training on {len(split.train)}, validating on {len(split.val)}, "
-              f"testing on {len(split.test)} unseen cycles; inputs {', '.join(inputs)}")
-        return
-    for i, (f, c, part) in enumerate(zip(files, t.sets, t.parts, strict=True)):
-        role = "held out: validation" if i == t.holdout else f"training on {len(part.train)}, validating on"
-        print(f"{f} ({test_point_text(c)}): {len(c)} cycles; {role} {len(part.val)}, "
-              f"testing on {len(part.test)} unseen cycles")
-    print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
-          f"validating on {len(t.split.val)}; inputs {', '.join(inputs)}; velocity scaled by the mean speed")
+        print(f"{files[0]} ({test_point_text(t.cycles)}); inputs {', '.join(inputs)}")
+        print(t.split.describe(len(t.cycles)))
+    else:  # a row per recording: its cycles as Split.describe counts them
+        names = [f"{f} ({test_point_text(c)})" + (", held out" if i == t.holdout else "")
+                 for i, (f, c) in enumerate(zip(files, t.sets, strict=True))]
+        heads = ("usable", "training", "validation", "gap", "unseen test")
+        w = max(len(n) for n in ["recording", *names])
+        print("recording".ljust(w) + "".join(f"  {h}" for h in heads) + " cycles")
+        for name, c, part in zip(names, t.sets, t.parts, strict=True):
+            gap = len(c) - len(part.train) - len(part.val) - len(part.test)
+            counts = (len(c), len(part.train), len(part.val), gap, len(part.test))
+            print(name.ljust(w) + "".join(f"  {v:>{len(h)}}" for v, h in zip(counts, heads, strict=True)))
+    if any(part.departs(len(c)) for c, part in zip(t.sets, t.parts, strict=True)):
+        print(f"  {CHOSEN_NOTE}")
+    if len(files) > 1:
+        print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
+              f"validating on {len(t.split.val)};\n  inputs {', '.join(inputs)}; velocity scaled by the mean speed")
 
 
 def validity_text(validity: dict[str, Any]) -> str:
@@ -296,23 +329,48 @@ def validity_text(validity: dict[str, Any]) -> str:
 
 def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], counts: Sequence[int],
                        which: str | Sequence[str], per_point: Sequence[Summaries], pooled: Summaries | None, fmt: str,
-                       head: str = "", flagged: Sequence[int] | None = None) -> None:
+                       head: str = "", flagged: Sequence[int] | None = None,
+                       validation: dict[EstimatorKey, float | None] | None = None) -> None:
     """A table per recording (its operating point and scored cycle count, and how many of them
-    lie outside the model's validity range when ``flagged`` says), then the pooled one."""
+    lie outside the model's validity range when ``flagged`` says), then the pooled one; with
+    ``validation`` (:func:`~crankpress.model.workflow.validation_of`) each table has its column
+    and marks the best row on the validation cycles."""
     from ..model.evaluate import format_table
+    from ..wording import plural
 
     for i, (f, cs, n, summ) in enumerate(zip(files, sets, counts, per_point, strict=True)):
         label = which if isinstance(which, str) else which[i]
         outside = f", {flagged[i]} of them outside the model's validity range (see the warning)" \
             if flagged is not None and flagged[i] else ""
-        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {n} {label} cycles{outside}")
-        print(format_table(summ, fmt))
+        scored = f"all {plural(n, 'cycle')}" if label == "all" else plural(n, f"{label} cycle")
+        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {scored}{outside}")
+        print(format_table(summ, fmt, validation=validation))
     if len(files) > 1:
         if pooled is None:
             print("pooled: not shown (the recordings indicate different cylinders)")
         else:
-            print(f"pooled over {len(files)} recordings: {sum(counts)} cycles")
-            print(format_table(pooled, fmt))
+            print(f"pooled over {len(files)} recordings: {plural(sum(counts), 'cycle')}")
+            print(format_table(pooled, fmt, validation=validation))
+
+
+def best_text(validation: dict[EstimatorKey, float | None] | None) -> str:
+    """``best on the validation cycles: lagged inverse (0.14 %); the default model RAGD: 6.21 %``
+    (the :data:`~crankpress.model.evaluate.RANK_FIGURE`, mean abs Pmax error), or why no row is marked."""
+    from ..model.estimator import EstimatorKind, label_of
+    from ..model.evaluate import best_method
+
+    if validation is None:
+        return ("best row: not marked (the model stores no validation scores: trained by an older crankpress; "
+                "retrain it to have them)")
+    best = best_method(validation)
+    if best is None:
+        return "best row: not marked (no method has a finite score on the validation cycles)"
+    line = f"best on the validation cycles: {label_of(best)} ({validation[best]:.2f} %)"
+    ragd = validation.get(EstimatorKind.RAGD)
+    if best == EstimatorKind.RAGD:
+        return line + ", the default model"
+    ragd_text = "-" if ragd is None else f"{ragd:.2f} %"
+    return line + f"; the default model {label_of(EstimatorKind.RAGD)}: {ragd_text}"
 
 
 def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None = None) -> np.ndarray:
@@ -384,10 +442,10 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="score a trained model and its baselines on a processed recording",
         description=(
             "Reconstruct the pressure of every cycle of a processed recording closed loop and "
-            "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
+            "score it per cycle and cylinder: Pmax error (%), angle-of-Pmax error (deg) and "
             "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
             "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
-            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %%) and of MFB50 "
+            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %) and of MFB50 "
             "(deg) per cylinder cycle. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
@@ -419,7 +477,7 @@ def scored_index(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, str]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     from ..model.multi import evaluate_points
-    from ..model.workflow import load_bundle
+    from ..model.workflow import load_bundle, validation_of
     from ..process.dataset import load_cycles
 
     bundle = load_bundle(args.model)
@@ -430,7 +488,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
     print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
                        pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ",
-                       flagged=[int(fl[i].sum()) for fl, (i, _) in zip(flags, scored, strict=True)])
+                       flagged=[int(fl[i].sum()) for fl, (i, _) in zip(flags, scored, strict=True)],
+                       validation=validation_of(bundle))
+    print(best_text(validation_of(bundle)))
     print(PAPER_NOTE)
     return 0
 
@@ -447,7 +507,8 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
             "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
             "(/model/cycles: Pmax, angle of Pmax, net IMEP and MFB50 per cylinder), beside the measured ones. With one "
             "recording -o is the output file; with several -o is a folder "
-            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap. A cycle outside the model's "
+            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap; without -o each STEM{PREDICT_SUFFIX}.mcap "
+            "is written beside its STEM.mcap. A cycle outside the model's "
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
             "and a warning on stderr."
         ),
@@ -457,8 +518,10 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "model", expects="a model .json", names=model_files, help="model JSON")
     add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
-    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
-                      quiet=False)
+    from ..recording.output import OutputKind
+
+    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing); "
+                         f"{beside_input(OutputKind.RECORDING, PREDICT_SUFFIX, 'x_processed.mcap')}", quiet=False)
     add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
@@ -485,15 +548,24 @@ def model_files(path: Path) -> list[Path]:
     return files
 
 
-def predict_outputs(files: Sequence[Path], output: Path) -> list[Path]:
+def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
     """Output path of every input: ``output`` itself for one recording (unless it is a folder),
-    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; two inputs of one stem are refused."""
+    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; without ``output`` that name beside each
+    input (:func:`~crankpress.recording.output.default_output`); two outputs of one name are refused."""
+    from ..recording.output import OutputKind, default_output
+
     files = list(files)
+    if output is None:
+        outs = [default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX) for f in files]
+        if len(set(outs)) != len(outs):
+            raise ValueError(f"{', '.join(map(str, files))}: two recordings would be predicted into one file; "
+                             "give -o FOLDER")
+        return outs
     if len(files) == 1 and not output.is_dir():
         return [output]
     if output.exists() and not output.is_dir():
         raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder; give a folder name")
-    outs = [output / f"{f.stem}{PREDICT_SUFFIX}.mcap" for f in files]
+    outs = [output / default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX).name for f in files]
     if len(set(outs)) != len(outs):
         raise ValueError(f"-o {output}: two recordings share a file name ({', '.join(map(str, files))}); predict "
                          "them into different folders")
@@ -517,14 +589,14 @@ def run_predict(args: argparse.Namespace) -> int:
     from .viewer import open_job_viewer
 
     outs = predict_outputs(args.files, args.output)
-    from ..recording.output import check_output, declare_output
+    from ..recording.output import OutputKind, check_output, declare_output
     from .viewer import check_viewer_save
 
     for out in outs:  # every output checked before the first is written
-        check_output(out, overwrite=args.overwrite, what="a recording")
+        check_output(out, overwrite=args.overwrite, what=OutputKind.RECORDING)
         declare_output(out, "output")
     check_viewer_save(args)
-    if len(outs) > 1 or outs[0].parent != args.output.parent:
+    if args.output is not None and (len(outs) > 1 or outs[0].parent != args.output.parent):
         args.output.mkdir(parents=True, exist_ok=True)
     from ..model.workflow import load_bundle
 
@@ -576,7 +648,9 @@ def add_study(sub: argparse._SubParsersAction) -> None:
     )
     # --epochs, --cycles, --train-cycles, --seeds default to None ("not given"), so that --quick can
     # supply its own values; without --quick the StudySettings defaults named in the help apply.
-    add_output(p, "report (default %(default)s)", default=Path(s.output))
+    add_output(p, "report, its raw numbers beside it as .json (default %(default)s; the recordings of "
+                  "--work-dir are reused, never overwritten)", default=Path(s.output))
+    add_overwrite(p)
     p.add_argument("--work-dir", type=Path, default=Path(s.work_dir),
                    help="folder of the recordings (default %(default)s; existing files are reused)")
     p.add_argument("--epochs", type=POSITIVE_INT, default=None,
@@ -610,8 +684,12 @@ def run_study_cmd(args: argparse.Namespace) -> int:
     if unknown or kw.get("engines") == ():
         raise ValueError(f"--engines: {', '.join(unknown) or 'empty'} is not a study engine; known: "
                        f"{', '.join(SIM_ENGINES)}")
+    from ..recording.output import OutputKind, check_output
+
+    for path in (args.output, args.output.with_suffix(".json")):  # refused now, not after the hours of work
+        check_output(path, overwrite=args.overwrite, what=OutputKind.REPORT)
     s = StudySettings.quick_settings(**kw) if args.quick else StudySettings(**kw)
-    run_study(s, progress=not args.quiet)
+    run_study(s, progress=not args.quiet, overwrite=args.overwrite)
     return 0
 
 

@@ -98,6 +98,20 @@ def _baselines() -> int:
     return len([k for k in est if k is not EstimatorKind.RAGD])
 
 
+def _split(i: int) -> int:
+    """Train's default split when the recording holds it: training, validation cycles, gap."""
+    from crankpress.model.workflow import DEFAULT_SPLIT
+
+    return DEFAULT_SPLIT[i]
+
+
+def _split_needs() -> int:
+    """The usable cycles a recording needs for the default split (with its test cycles)."""
+    from crankpress.model.workflow import DEFAULT_SPLIT, MIN_TEST_CYCLES
+
+    return sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES
+
+
 def _kinematics_step_deg(teeth: int) -> float:
     from crankpress.process.tooth_map import kinematics_step_deg
 
@@ -146,29 +160,30 @@ def _source_option(source: str, flag: str):
 CLAIMS: list[tuple[str, str, Callable[[], tuple]]] = [
     ("docs/tutorial.md", r"trained fully recurrently by RAGD on the first (\d+) cycles \(in rotating blocks of "
      r"(\d+)\); the next (\d+) choose the best epoch, and the remaining cycles after a gap of (\d+)",
-     lambda: (default("train", "train_cycles"), default("train", "block_cycles"), default("train", "val_cycles"),
-              default("train", "gap"))),
+     lambda: (_split(0), default("train", "block_cycles"), _split(1),
+              _split(2))),
     ("docs/tutorial.md", r"score it beside (\w+) baselines", lambda: (_baselines(),)),
     ("train --help", r"score the model beside (\w+) baselines", lambda: (_baselines(),)),
     ("train --help", r"--epochs EPOCHS .*?\(default (\d+)\)", lambda: (default("train", "epochs"),)),
     ("docs/model.md", r"`RagdConfig` defaults to (\d+) epochs, like the CLI",
      lambda: (_ragd("n_epochs"),) if _ragd("n_epochs") == default("train", "epochs") else ("differ",)),
-    ("docs/model.md", r"The defaults follow `crankpress study` \(docs/results.md\): (\d+) training cycles presented "
-     r"in rotating blocks of (\d+) \(`--schedule (\w+) --block-cycles (\d+)`\), (\d+) validation cycles that choose "
+    ("docs/model.md", r"trains RAGD and the (\w+) baselines", lambda: (_baselines(),)),
+    ("docs/model.md", r"The defaults follow `crankpress study` \(docs/results.md\): on a recording of (\d+) usable "
+     r"cycles or more \(a shorter one: below\), (\d+) training cycles presented in rotating blocks of (\d+) \(`--schedule (\w+) --block-cycles (\d+)`\), (\d+) validation cycles that choose "
      r"the epoch, (\d+) cycles left out, the rest is the unseen test set; (\d+) epochs, mu = ([\d.]+), alpha = "
      r"([\d.]+), (\d+) hidden, delays (\d+)/(\d+)",
-     lambda: (default("train", "train_cycles"), default("train", "block_cycles"), default("train", "schedule"),
-              default("train", "block_cycles"), default("train", "val_cycles"), default("train", "gap"),
+     lambda: (_split_needs(), _split(0), default("train", "block_cycles"), default("train", "schedule"),
+              default("train", "block_cycles"), _split(1), _split(2),
               default("train", "epochs"), default("train", "mu"), _ragd("alpha_v"), default("train", "hidden"),
               default("train", "input_delay"), default("train", "output_delay"))),
     ("docs/method.md", r"The default \(`RagdConfig`, `crankpress train`, `crankpress study`\) is (\d+) epochs over "
      r"(\d+) training cycles presented in rotating blocks of (\d+) \(`block_schedule = \"(\w+)\"`\); the next (\d+) "
      r"cycles choose the epoch, (\d+) more are left out",
-     lambda: (default("train", "epochs"), default("train", "train_cycles"), _ragd("cycles_per_epoch"),
-              _ragd("block_schedule"), default("train", "val_cycles"), default("train", "gap"))),
+     lambda: (default("train", "epochs"), _split(0), _ragd("cycles_per_epoch"),
+              _ragd("block_schedule"), _split(1), _split(2))),
     ("docs/architecture.md", r"train` defaults to (\d+) training cycles presented in rotating blocks of (\d+) "
      r"\((\d+) epochs\)",
-     lambda: (default("train", "train_cycles"), default("train", "block_cycles"), default("train", "epochs"))),
+     lambda: (_split(0), default("train", "block_cycles"), default("train", "epochs"))),
     ("docs/processing.md", r"at every grid angle `j \* step` \(default (\d+) deg\)",
      lambda: (default("process", "step"),)),
     ("docs/viewer.md", r"all grids are (\d+) deg by default", lambda: (default("process", "step"),)),
@@ -183,7 +198,7 @@ CLAIMS: list[tuple[str, str, Callable[[], tuple]]] = [
     ("docs/importing.md", r"\| `chunk_bytes` \| text read per block, (\d+) to (\d+) bytes [^|]*\| (\d+) \|",
      lambda: (_text_table("MIN_CHUNK_BYTES"), _text_table("MAX_CHUNK_BYTES"), _text_table("CHUNK_BYTES"))),
     ("docs/architecture.md", r"zstd chunks <= (\d+) s", lambda: (_recorder("chunk_s"),)),
-    ("README.md", r"complete chunk \(about (\d+) s of data\)", lambda: (_recorder("chunk_s"),)),
+    ("README.md", r"last complete chunk \(at most about (\d+) s of data is lost\)", lambda: (_recorder("chunk_s"),)),
     ("docs/recording-format.md", r"each holding at most about (\d+) s of log time \(and at most (\d+) MiB",
      lambda: (_recorder("chunk_s"), _recorder("max_chunk_bytes") / 2**20)),
 ]
