@@ -169,7 +169,8 @@ CLAIMS: list[tuple[str, str, Callable[[], tuple]]] = [
      lambda: (_ragd("n_epochs"),) if _ragd("n_epochs") == default("train", "epochs") else ("differ",)),
     ("docs/model.md", r"trains RAGD and the (\w+) baselines", lambda: (_baselines(),)),
     ("docs/model.md", r"The defaults follow `crankpress study` \(docs/results.md\): on a recording of (\d+) usable "
-     r"cycles or more \(a shorter one: below\), (\d+) training cycles presented in rotating blocks of (\d+) \(`--schedule (\w+) --block-cycles (\d+)`\), (\d+) validation cycles that choose "
+     r"cycles or more \(a shorter one: below\), (\d+) training cycles presented"
+     r" in rotating blocks of (\d+) \(`--schedule (\w+) --block-cycles (\d+)`\), (\d+) validation cycles that choose "
      r"the epoch, (\d+) cycles left out, the rest is the unseen test set; (\d+) epochs, mu = ([\d.]+), alpha = "
      r"([\d.]+), (\d+) hidden, delays (\d+)/(\d+)",
      lambda: (_split_needs(), _split(0), default("train", "block_cycles"), default("train", "schedule"),
