@@ -6,9 +6,10 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from tqdm import tqdm
-
+from ..progress import bar as progress_bar
+from ..progress import track_data
 from ..recording.blocks import Block, CounterBlock, Marker
 from ..recording.recorder import Recorder
 from .sources import Source, SourceError
@@ -118,14 +119,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
     summary = RecordSummary(path=Path(path))
     live = list(listeners)
     t_start = time.perf_counter()
-    bar = tqdm(
-        total=round(source.duration_s or 0, 1) or None,
-        unit="s",
-        desc=f"recording {Path(path).name}",
-        disable=None if progress else True,
-        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]",
-    )
-    shown = 0.0
+    bar = progress_bar(source.duration_s or None, f"recording {Path(path).name}", quiet=not progress)
     stop = None
     rec: Recorder | None = None
     _recording.append(source)
@@ -133,7 +127,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
         with Recorder(path, metadata, source.attachments(), overwrite=overwrite, inputs=inputs,
                       keep_partial_as=keep_partial_as) as rec:
             try:
-                _write_all(source, rec, summary, live, bar, shown)
+                _write_all(source, rec, summary, live, bar)
             except KeyboardInterrupt as exc:
                 stop = exc
                 summary.interrupted = getattr(exc, "signal_name", "SIGINT")
@@ -199,9 +193,9 @@ def mark_interrupted(rec: Recorder, summary: RecordSummary, metadata: dict) -> N
     })
 
 
-def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list, bar: tqdm, shown: float) -> None:
+def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list, bar: Any) -> None:
     """Every block of ``source`` into ``rec`` and the listeners ``live``, counted in ``summary``."""
-    for block in source.blocks():
+    for block in track_data(source.blocks(), bar):
         rec.write(block)
         if isinstance(block, CounterBlock) and block.channel == "rev":
             summary.revolution_edges += len(block.ticks)
@@ -214,11 +208,5 @@ def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list
             except Exception as exc:  # a viewer or live stage must never stop a recording
                 summary.listener_errors.append(f"{listener!r}: {exc}")
                 live.remove(listener)
-        target = min(round(block.time_s, 1), bar.total or block.time_s)
-        if target - shown >= 0.1:
-            bar.update(target - shown)
-            shown = target
         raise_if_stop_requested()
     raise_if_stop_requested()  # a live source ended its wait for data on the request (request_stop)
-    if bar.total:
-        bar.update(bar.total - shown)

@@ -17,17 +17,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm import tqdm
 
 from ..conventions import rad_s_to_rpm, revolutions_per_time_rpm
 from ..engine_description import EngineDescription, EngineSource
+from ..progress import bar as progress_bar
+from ..progress import track_data
 from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo, RecordingKind
 from ..recording.output import check_output
 from ..recording.reader import open_recording
+from ..wording import factor, seconds
 from .calibration import EncoderCalibration
 from .cam import cam_from_metadata
-from .coalesce import AnalogRun, coalesce
+from .coalesce import coalesce
 from .derived import pressure_provenance, write_derived
 from .pipeline import PipelineConfig, run
 from .tooth_calibration import ToothCalibration
@@ -167,18 +169,6 @@ def read_counter_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Cou
         yield block
 
 
-def _with_progress(blocks: Iterable[B.Block | AnalogRun], bar: tqdm) -> Iterator[B.Block | AnalogRun]:
-    """``blocks`` unchanged, advancing ``bar`` (seconds of data) every half second of data."""
-    shown = 0.0
-    for block in blocks:
-        target = min(round(block.time_s, 1), bar.total)
-        if target - shown >= 0.5:
-            bar.update(target - shown)
-            shown = target
-        yield block
-    bar.update(bar.total - shown)
-
-
 def process_recording(src: str | Path, dst: str | Path, *,
                       calibration: EncoderCalibration | ToothCalibration | None = None, step_deg: float = 1.0,
                       overwrite: bool = False, progress: bool = True,
@@ -244,11 +234,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
-    bar = tqdm(total=round(total, 1), unit="s", desc=f"processing {src.name}", disable=None if progress else True,
-               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} s [{elapsed}<{remaining}]")
+    bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    blocks = _with_progress(coalesce(read_blocks(rec, raw), COALESCE_S), bar)
+    blocks = track_data(coalesce(read_blocks(rec, raw), COALESCE_S), bar, every_s=0.5)
     from .tdc import PressureSample, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
@@ -356,7 +345,8 @@ def mean_omega_over_angle_rpm(rec: Recording) -> float | None:
 def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
     lines = [f"wrote {s.path}" if s.path.exists() else f"processed into nothing ({s.path} not kept)",
-             f"  {s.data_s:.1f} s of data in {s.wall_s:.1f} s ({s.data_s / max(s.wall_s, 1e-9):.0f}x real time)"]
+             f"  {seconds(s.data_s)} of data in {seconds(s.wall_s)} "
+             f"({factor(s.data_s / max(s.wall_s, 1e-9))} real time)"]
     if s.engine:
         lines.append("  " + s.engine)
     for name, count in sorted(s.counts.items()):

@@ -521,7 +521,8 @@ def _continuous_pressure(blocks: Sequence[CylinderPressure]) -> tuple[int, float
 
 def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                     expected_offset_deg: float = 0.0, step_deg: float = 0.1,
-                    engine: EngineDescription | None = None, min_cycles: int = 10) -> TdcResult:
+                    engine: EngineDescription | None = None, min_cycles: int = 10,
+                    progress: bool = False) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
     Parameters
@@ -541,6 +542,8 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
         Overrides the recording's engine (its geometry and pegging; never its TDC offsets).
     min_cycles : int
         Fewer usable cycles per cylinder than this give a warning.
+    progress : bool
+        Show a progress bar over the file (:func:`crankpress.progress.bar`).
 
     Raises
     ------
@@ -548,7 +551,7 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
         No usable cylinder-cycle (the reasons are in the message).
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg)
+                                                        step_deg=step_deg, progress=progress)
     tp = info.test_point
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
@@ -760,9 +763,10 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
 
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
-                          engine: EngineDescription | None, step_deg: float) -> tuple:
+                          engine: EngineDescription | None, step_deg: float, progress: bool = False) -> tuple:
     """Process ``path`` in the index frame (offset 0): (config, info, continuous pressure or None,
-    excluded-revolution details)."""
+    excluded-revolution details); ``progress``: with a progress bar."""
+    from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
@@ -780,16 +784,19 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
                                           tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)
     pressure: list = []
     skipped: list[str] = []
-    for d in run(coalesce(read_blocks(rec, topics), COALESCE_S), config):
-        if isinstance(d, B.CylinderPressure):
-            pressure.append(d)
-        elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
-            skipped.append(d.detail)
+    t0_ns, t1_ns = rec.time_range_ns()
+    with bar((t1_ns - t0_ns) / 1e9, f"analysing {Path(path).name}", quiet=not progress) as shown:
+        for d in run(track_data(coalesce(read_blocks(rec, topics), COALESCE_S), shown, every_s=0.5), config):
+            if isinstance(d, B.CylinderPressure):
+                pressure.append(d)
+            elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
+                skipped.append(d.detail)
     return config, info, _continuous_pressure(pressure), skipped
 
 
 def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
-                          engine: EngineDescription | None = None, step_deg: float = 0.2) -> FiredTdcResult:
+                          engine: EngineDescription | None = None, step_deg: float = 0.2,
+                          progress: bool = False) -> FiredTdcResult:
     """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
     from the compression before combustion (:func:`fired_tdc_from_pressure`).
 
@@ -799,7 +806,7 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         No cylinder pressure came out of processing.
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg)
+                                                        step_deg=step_deg, progress=progress)
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                        f"revolution excluded{': ' + skipped[0] if skipped else ''})")

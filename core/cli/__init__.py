@@ -30,18 +30,28 @@ typical session (docs/tutorial.md walks through it):
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand registered."""
-    import argparse
+#: The module of ``crankpress.cli`` that registers each command. :func:`main` builds the parser
+#: of the one command it runs from its module only (``crankpress train``'s defaults import the
+#: model and numba, a second that every other command would wait before its first line), the
+#: full parser for ``--help`` and an unknown name; tests/cli/test_progress_cli.py checks it.
+COMMAND_MODULES = {"demo": "demo", "record": "record", "import": "record", "sim-config": "record",
+                   "info": "recordings", "recover": "recordings", "engine-config": "engine",
+                   "calibrate": "process", "process": "process", "tdc": "tdc", "train": "model",
+                   "evaluate": "model", "predict": "model", "study": "model", "view": "viewer", "warm": "warm"}
 
-    from .demo import add_demo
-    from .engine import COMMANDS as ENGINE
-    from .model import COMMANDS as MODEL
-    from .process import COMMANDS as PROCESS
-    from .record import add_import, add_record, add_sim_config
-    from .recordings import add_info, add_recover
-    from .tdc import COMMANDS as TDC
-    from .viewer import COMMANDS as VIZ
+
+def command_named(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` runs when only ``--debug`` comes before it (else None: the full parser)."""
+    for word in argv:
+        if word != "--debug":
+            return word if word in COMMAND_MODULES else None
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered; with ``command`` (a key of
+    :data:`COMMAND_MODULES`), only the commands of its module."""
+    import argparse
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -52,9 +62,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    if command is not None:
+        import importlib
+
+        module = importlib.import_module(f"{__name__}.{COMMAND_MODULES[command]}")
+        for add in getattr(module, "COMMANDS", None) or (module.add_demo,):
+            add(sub)
+        for name, command_parser in sub.choices.items():
+            command_parser.set_defaults(command=name)
+        return parser
+    from .demo import add_demo
+    from .engine import COMMANDS as ENGINE
+    from .model import COMMANDS as MODEL
+    from .process import COMMANDS as PROCESS
+    from .record import add_import, add_record, add_sim_config
+    from .recordings import add_info, add_recover
+    from .tdc import COMMANDS as TDC
+    from .viewer import COMMANDS as VIZ
+    from .warm import add_warm
+
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ:
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + (add_warm,):
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)
@@ -190,7 +219,7 @@ def _run(argv: Sequence[str] | None) -> int:
     from ..recording.output import declare_output, reading
     from .options import check_inputs, input_arguments, input_paths
 
-    parser = build_parser()
+    parser = build_parser(command_named(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()

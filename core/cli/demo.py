@@ -34,6 +34,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..wording import factor
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
@@ -142,7 +144,7 @@ def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
         print(f"  reusing {path}")
         return
     s = record(source, path, progress=not quiet)
-    print(f"  recorded {path}: {s.duration_s:.1f} s of data at {s.realtime_factor:.0f}x real time")
+    print(f"  recorded {path}: {s.duration_s:.1f} s of data at {factor(s.realtime_factor)} real time")
 
 
 def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
@@ -154,7 +156,7 @@ def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
         return out
     s = process_recording(raw, out, calibration=cal, progress=not quiet)
     print(f"  processed {raw.name}: {s.counts.get('MergedPressure', 0)} cycles, "
-          f"{len(s.excluded_revolutions)} revolutions excluded, {s.data_s / s.wall_s:.0f}x real time")
+          f"{len(s.excluded_revolutions)} revolutions excluded, {factor(s.data_s / max(s.wall_s, 1e-9))} real time")
     return out
 
 

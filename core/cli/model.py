@@ -9,7 +9,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
-from ..model.workflow import INPUTS
 from .engine import add_engine_option, engine_override, resolve_for
 from .options import (
     NON_NEGATIVE_INT,
@@ -38,6 +37,8 @@ PAPER_NOTE = ("paper (Bennett et al. 2017), trained at 1000 rpm 10 Nm: synthesis
 
 
 def _inputs(text: str) -> tuple[str, ...]:
+    from ..model.workflow import INPUTS  # here, not at import: `crankpress view` imports this module
+
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in INPUTS]
     if bad or not names:
@@ -143,14 +144,14 @@ def add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _progress_bar(total: int, quiet: bool) -> Callable[[str, int, float, float], None]:
-    from tqdm import tqdm
+    from ..progress import bar as progress_bar
 
     bars: dict[str, Any] = {}
 
     def progress(method: str, epoch: int, train_rmse: float, val_rmse: float) -> None:
         bar = bars.get(method)
         if bar is None:
-            bar = bars[method] = tqdm(total=total, desc=f"{method:>14}", unit="epoch", disable=True if quiet else None)
+            bar = bars[method] = progress_bar(total, f"training {method:>14}", "epochs", quiet=quiet)
         bar.update(1)
         bar.set_postfix(train_rmse_bar=f"{train_rmse:.3f}", val_rmse_bar=f"{val_rmse:.3f}")
         if epoch == total:
@@ -231,13 +232,16 @@ def check_training_cost(args: argparse.Namespace) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from ..progress import files_phrase, starting
+
+    files = list(args.files)
+    starting(f"training {args.output} on {files_phrase(files)}")
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
     from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings
     from ..process.dataset import load_cycles
     from ..recording.output import check_output
 
-    files = list(args.files)
     check_distinct(files)
     check_training_cost(args)
     settings = train_settings(args)
@@ -399,6 +403,7 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
                help="processed recordings (or a quoted glob pattern): a table per recording, then the pooled one")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
     add_engine_option(p, "the processed recording's engine")
+    add_quiet(p)
 
 
 def scored_index(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, str]:
@@ -418,12 +423,19 @@ def scored_index(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, str]:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    from ..progress import bar, files_phrase, starting
+
+    starting(f"evaluating {args.model} on {files_phrase(args.files)}")
     from ..model.multi import evaluate_points
     from ..model.workflow import load_bundle
     from ..process.dataset import load_cycles
 
     bundle = load_bundle(args.model)
-    sets = [cycles_with_engine(args, load_cycles(f)) for f in args.files]
+    sets = []
+    with bar(len(args.files), "reading", "recordings", quiet=args.quiet) as shown:
+        for f in args.files:
+            sets.append(cycles_with_engine(args, load_cycles(f)))
+            shown.update(1)
     scored = [scored_index(bundle, cs) for cs in sets]
     note_unchecked(bundle, args.model)
     flags = [warn_outside(bundle, cs, f.name) for f, cs in zip(args.files, sets, strict=True)]
@@ -457,8 +469,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "model", expects="a model .json", names=model_files, help="model JSON")
     add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
-    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
-                      quiet=False)
+    add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True)
     add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
@@ -512,9 +523,7 @@ def _flagged_warning(f: Path) -> Callable[[str], None]:
 
 
 def run_predict(args: argparse.Namespace) -> int:
-    from ..model.predict import write_predictions
-    from ..process.dataset import load_cycles
-    from .viewer import open_job_viewer
+    from ..progress import bar, files_phrase, starting
 
     outs = predict_outputs(args.files, args.output)
     from ..recording.output import check_output, declare_output
@@ -524,11 +533,17 @@ def run_predict(args: argparse.Namespace) -> int:
         check_output(out, overwrite=args.overwrite, what="a recording")
         declare_output(out, "output")
     check_viewer_save(args)
+    starting(f"predicting {files_phrase(args.files)} with {args.model} into {args.output}")
+    from ..model.predict import write_predictions
+    from ..process.dataset import load_cycles
+    from .viewer import open_job_viewer
+
     if len(outs) > 1 or outs[0].parent != args.output.parent:
         args.output.mkdir(parents=True, exist_ok=True)
     from ..model.workflow import load_bundle
 
     note_unchecked(load_bundle(args.model), args.model)
+    shown = bar(len(outs), "predicting", "recordings", quiet=args.quiet)
     for f, out in zip(args.files, outs, strict=True):
         meta = load_cycles(f).metadata
         desc, note = resolve_for(meta, engine_override(args, meta))
@@ -536,8 +551,10 @@ def run_predict(args: argparse.Namespace) -> int:
                                  warn=_flagged_warning(f))
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
                                                  (done.implausible, "implausible, written as NaN")) if k]
-        print(f"wrote {out}: reconstructed pressure of {done.cycles} cycles"
-              + (f" ({'; '.join(flagged)})" if flagged else ""))
+        shown.update(1)
+        shown.write(f"wrote {out}: reconstructed pressure of {done.cycles} cycles"
+                    + (f" ({'; '.join(flagged)})" if flagged else ""), file=sys.stdout)
+    shown.close()
     viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:
         from ..model.predict import reconstruction_arrays

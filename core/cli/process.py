@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .options import FRACTION, add_command, add_input, add_output, add_write_options, crank_step
+from .options import FRACTION, add_command, add_input, add_output, add_quiet, add_write_options, crank_step
 
 if TYPE_CHECKING:
     from ..engine_description import EngineDescription
@@ -57,19 +57,26 @@ def add_calibrate(sub: argparse._SubParsersAction) -> None:
                    help="for a tooth-wheel recording: the segment is a coast-down or an overrun (fuel cut-off)")
     p.add_argument("--min-speed", type=FRACTION, default=0.5,
                    help="use revolutions faster than this fraction of the top speed (default 0.5)")
+    add_quiet(p)
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
+    from ..progress import starting
+    from ..recording.output import check_output
+
+    check_output(args.output, inputs=(args.file,), what="a calibration")
+    starting(f"calibrating from {args.file}")
     import numpy as np
 
     from ..process.calibration import calibrate_from_blocks, encoder_ppr
     from ..process.edges import counter_origin_from_metadata
     from ..process.offline import read_blocks, read_counter_blocks
-    from ..recording.output import check_output
+    from ..progress import bar, track_data
     from ..recording.reader import open_recording
 
-    check_output(args.output, inputs=(args.file,), what="a calibration")
     rec = open_recording(args.file)
+    t0_ns, t1_ns = rec.time_range_ns()
+    progress = bar((t1_ns - t0_ns) / 1e9, f"calibrating from {args.file.name}", quiet=args.quiet)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
     mode = rec.metadata.get("test_point", {}).get("mode")
     if teeth and not any(t.topic.startswith("/raw/encoder/") for t in rec.topics()):
@@ -77,8 +84,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
         check_calibration_method(args.method, mode, args.file)
 
-        tcal = learn_tooth_angles_from_blocks(read_blocks(rec, teeth[:1]),
-                                              method=args.method, source=args.file.name)
+        with progress:
+            tcal = learn_tooth_angles_from_blocks(track_data(read_blocks(rec, teeth[:1]), progress),
+                                                  method=args.method, source=args.file.name)
         tcal.save(args.output, inputs=(args.file,))
         print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
               f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
@@ -88,10 +96,12 @@ def run_calibrate(args: argparse.Namespace) -> int:
                          "of the encoder rig; --method is for a tooth-wheel recording (leave it out)")
     if mode not in (None, "coast_down"):
         print(f"warning: {args.file} is a {mode} recording, not a coast-down; the table may be poor")
-    blocks = read_counter_blocks(rec, ["/raw/encoder/rev", "/raw/encoder/deg"])
+    blocks = track_data(read_counter_blocks(rec, ["/raw/encoder/rev", "/raw/encoder/deg"]), progress)
     try:
-        cal = calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360, min_speed_fraction=args.min_speed,
-                                    source=args.file.name, origin=counter_origin_from_metadata(rec.metadata))
+        with progress:
+            cal = calibrate_from_blocks(blocks, ppr=encoder_ppr(rec.metadata) or 360,
+                                        min_speed_fraction=args.min_speed, source=args.file.name,
+                                        origin=counter_origin_from_metadata(rec.metadata))
     except ValueError as exc:
         raise type(exc)(f"{args.file}: {exc}") from None
     cal.save(args.output, inputs=(args.file,))
@@ -173,10 +183,8 @@ def add_process(sub: argparse._SubParsersAction) -> None:
 
 
 def run_process(args: argparse.Namespace) -> int:
-    from ..process.offline import format_summary, process_recording, read_counter_blocks
-    from ..recording.info import ENCODER_TOPICS, RecordingInfo
+    from ..progress import starting
     from ..recording.output import check_output
-    from ..recording.reader import open_recording
 
     out = args.output or args.file.with_name(args.file.stem + "_processed.mcap")
     check_output(out, inputs=(args.file, args.encoder, args.tooth_calibration, args.engine),
@@ -186,6 +194,10 @@ def run_process(args: argparse.Namespace) -> int:
 
     declare_output(out, "output")
     check_viewer_save(args)
+    starting(f"processing {args.file} into {out}")
+    from ..process.offline import format_summary, process_recording, read_counter_blocks
+    from ..recording.info import ENCODER_TOPICS, RecordingInfo
+    from ..recording.reader import open_recording
     from .engine import check_against, engine_override, warn_default_engine
 
     override = engine_override(args)
@@ -274,11 +286,11 @@ def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineD
     if not args.quiet:  # the summary says what was found; this pass over the file takes a while
         print("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
-        res = find_fired_tdc_offset(args.file, calibration=cal, engine=override)
+        res = find_fired_tdc_offset(args.file, calibration=cal, engine=override, progress=not args.quiet)
         why = res.usable()
         if res.is_motored:
             mres = find_tdc_offset(args.file, calibration=cal, engine=override,
-                                   expected_offset_deg=res.motored_offset_deg)
+                                   expected_offset_deg=res.motored_offset_deg, progress=not args.quiet)
             if mres.thermodynamic.n < FIRED_MIN_CYCLES:
                 why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
             elif not mres.disagreement_deg <= DEFAULT_TOLERANCE_DEG:

@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..wording import factor, seconds
 from .engine import add_engine_option
 from .options import (
     FINITE_FLOAT,
@@ -238,7 +239,9 @@ def run_record(args: argparse.Namespace) -> int:
     if getattr(args, "process", False):
         declare_output(processed_path(out), "processed output")
     check_viewer_save(args)
+    from ..progress import starting
 
+    starting(f"recording {out}" + (" (simulated test bed)" if args.source.startswith("sim") else ""))
     source = _make_source(args)
     extra = {} if args.source == "sim" else _engine_metadata(args, source)
     viewer = open_job_viewer(args, out.name, raw=True)
@@ -282,7 +285,7 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"\nrecorded {out}")
     print(f"  {summary.duration_s:.2f} s of data, {summary.messages} messages, "
           f"{size / 1e6:.1f} MB on disk ({summary.bytes_data / max(size, 1):.1f}x compression)")
-    print(f"  {summary.wall_s:.1f} s wall clock = {summary.realtime_factor:.1f}x real time")
+    print(f"  {seconds(summary.wall_s)} wall clock = {factor(summary.realtime_factor)} real time")
     for name, count in sorted(summary.counts.items()):
         print(f"  {name:<16} {count:>7} blocks")
     for err in summary.listener_errors:
@@ -363,6 +366,9 @@ def run_import(args: argparse.Namespace) -> int:
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if refuses_existing(args.output, args.overwrite, inputs):
         return 2
+    from ..progress import starting
+
+    starting(f"importing {args.file} into {args.output}")
     source = _import_source(args)
     mapping = getattr(source, "map", None)
     extra = _engine_metadata(args, source, getattr(mapping, "engine", None))

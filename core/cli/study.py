@@ -450,18 +450,18 @@ def _worker_init() -> None:
 
 def run_study(s: StudySettings, progress: bool = True, log: Callable[[str], None] | None = print) -> Study:
     """Prepare the recordings, run every job (``s.jobs`` processes), write the report."""
-    from tqdm import tqdm
+    from ..progress import bar as progress_bar
 
     t0 = time.perf_counter()
     engines = list(dict.fromkeys(("default", *s.engines)))
     n_rec = sum(len(recording_points(s, e)) for e in engines)
-    with tqdm(total=n_rec, desc="recordings", unit="point", disable=None if progress else True) as bar:
+    with progress_bar(n_rec, "recordings", "points", quiet=not progress) as bar:
         paths = {e: prepare_recordings(s, progress=lambda name: (bar.set_postfix_str(name), bar.update(1)), engine=e)
                  for e in engines}
     t_rec = time.perf_counter() - t0
     jobs = plan(s)
     out = []
-    with tqdm(total=len(jobs), desc="training", unit="model", disable=None if progress else True) as bar:
+    with progress_bar(len(jobs), "training", "models", quiet=not progress) as bar:
         if s.jobs <= 1:
             for job in jobs:
                 bar.set_postfix_str(f"{job.key} seed {job.seed} {job.engine}")

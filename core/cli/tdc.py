@@ -8,7 +8,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .engine import add_engine_override
-from .options import POSITIVE_FLOAT, POSITIVE_INT, add_command, add_input, add_output, add_overwrite, crank_step
+from .options import (
+    POSITIVE_FLOAT,
+    POSITIVE_INT,
+    add_command,
+    add_input,
+    add_output,
+    add_overwrite,
+    add_quiet,
+    crank_step,
+)
 
 if TYPE_CHECKING:
     from ..process.tdc import FiredTdcResult, TdcResult
@@ -58,6 +67,7 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fired", action="store_true",
                    help="estimate from fired cycles (the polytropic compression before combustion) instead of "
                         "motored ones; taken without it when the recording has no usable motored cycle but fired ones")
+    add_quiet(p)
 
 
 def _fmt(v: float) -> str:
@@ -124,14 +134,16 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
 
 
 def run_tdc(args: argparse.Namespace) -> int:
-    from ..process.calibration import EncoderCalibration, encoder_ppr
-    from ..process.tdc import TdcError, find_tdc_offset
+    from ..progress import starting
     from ..recording.output import atomic_output, check_output
 
     inputs = (args.file, args.encoder, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what="an engine description")
+    starting(f"estimating the TDC offset from {args.file}")
     from ..engine_description import set_tdc_offset_text
+    from ..process.calibration import EncoderCalibration, encoder_ppr
+    from ..process.tdc import TdcError, find_tdc_offset
     from ..recording.info import read_info
     from .engine import check_against, engine_override
 
@@ -151,10 +163,12 @@ def run_tdc(args: argparse.Namespace) -> int:
     if not fired:
         try:
             res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
-                                  step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
+                                  step_deg=args.step, engine=engine, min_cycles=args.min_cycles,
+                                  progress=not args.quiet)
         except TdcError as e:
             # the pressure decides (its symmetry about the peak), not the recording's mode
-            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
+            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2),
+                                        progress=not args.quiet)
             if not fres.is_motored:
                 print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): the pressure shows "
                       "combustion; estimating from the fired cycles")
@@ -163,12 +177,14 @@ def run_tdc(args: argparse.Namespace) -> int:
                 print(f"no usable motored cycle around tdc_offset_deg = {expected:g}; the symmetry axes of the "
                       f"motored cycles put it near {fres.motored_offset_deg:+.1f} deg: searching there")
                 res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=fres.motored_offset_deg,
-                                      step_deg=args.step, engine=engine, min_cycles=args.min_cycles)
+                                      step_deg=args.step, engine=engine, min_cycles=args.min_cycles,
+                                  progress=not args.quiet)
             else:
                 raise
     if fired:
         if fres is None:
-            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2))
+            fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2),
+                                        progress=not args.quiet)
         print(format_fired_summary(fres, args.file))
         why = fres.usable()
         if why is not None:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .options import POSITIVE_INT, add_command, add_input, add_output, add_overwrite
+from .options import POSITIVE_INT, add_command, add_input, add_output, add_overwrite, add_quiet
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -59,6 +59,8 @@ def check_viewer_save(args: argparse.Namespace) -> None:
     (:func:`crankpress.recording.output.check_output`): FILE exists without ``--overwrite``
     (a command without ``--overwrite`` never replaces it), is a file the command reads, a
     special file, or one of the command's other outputs (:func:`~crankpress.recording.output.declare_output`)."""
+    if getattr(args, "viewer", None) in (None, ["none"]):  # the default: nothing to check (rerun not imported)
+        return
     from ..recording.output import OutputExistsError, check_other_output, check_output
 
     spec = viewer_spec_from_args(args)
@@ -185,7 +187,7 @@ def _pipeline_phase_deg(recording: Recording, process: Callable[[Iterable[object
 def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | None = None, include_truth: bool = False,
                    adc_stride: int = 1, reprocess: bool = False,
                    calibration: EncoderCalibration | ToothCalibration | None = None,
-                   warn: Callable[[str], object] | None = None) -> PlaybackSummary:
+                   warn: Callable[[str], object] | None = None, progress: bool = False) -> PlaybackSummary:
     """Log the recording at ``path`` to the viewer ``spec`` (``crankpress view``); the viewer never raises.
 
     A file without ``/derived/...`` topics (or any file with ``reprocess=True``) goes
@@ -213,6 +215,8 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
         Passed to the pipeline.
     warn : callable, optional
         ``warn(message)`` for viewer failures (default: stderr).
+    progress : bool
+        Show a progress bar over the file's seconds of data (:func:`crankpress.progress.bar`).
     """
     from ..recording import blocks as B
     from ..recording.codec import DERIVED_PREFIX, TRUTH_PREFIX
@@ -224,6 +228,10 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
 
     path = Path(path)
     recording = open_recording(path)
+    from ..progress import bar, track_data
+
+    t0_ns, t1_ns = recording.time_range_ns()
+    shown = bar((t1_ns - t0_ns) / 1e9, f"logging {path.name}", quiet=not progress)
     info = RecordingInfo.from_recording(recording)
     topics = list(info.topics)
     has_derived = any(t.startswith(DERIVED_PREFIX) for t in topics)
@@ -250,13 +258,13 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
         extra["encoder calibration"] = getattr(calibration, "source", "given")
     bp = build_blueprint(model=model is not None, training=False, raw=True)
     viewer = open_viewer(spec, recording_name=path.name, blueprint=bp, warn=warn)
-    with viewer:
+    with viewer, shown:
         indicated = (config.cylinders if run_pipeline and config is not None else
                      recording.metadata.get("provenance", {}).get("indicated_cylinders"))
         listen = viewer.listener(lambda rec: BlockLogger(rec, include_truth=include_truth, adc_stride=adc_stride,
                                                          trigger_angle_deg=trigger_deg, cylinders=indicated))
         viewer.call(log_provenance, provenance_markdown(shown_metadata(recording), source=str(path), extra=extra))
-        blocks = _tee((b for _, _, b in recording.iter_messages(wanted)), listen, summary)
+        blocks = _tee(track_data((b for _, _, b in recording.iter_messages(wanted)), shown), listen, summary)
         if run_pipeline:  # each raw block is logged as the pipeline takes it, each derived one as it is made
             derived = list(pipeline.run(blocks, config=config, listeners=[listen]))
         else:  # every block is logged by the tee; the file's derived ones are kept for the model
@@ -305,6 +313,7 @@ def add_view(sub: argparse._SubParsersAction) -> None:
               help="model file: also show its reconstruction and errors")
     add_output(p, "write the view to this .rrd file instead of a viewer")
     add_overwrite(p)
+    add_quiet(p)
     add_viewer_argument(p, default="spawn")
     p.add_argument("--truth", action="store_true", help="also show the simulator's /truth/ topics")
     p.add_argument("--adc-stride", type=POSITIVE_INT, default=1, metavar="N",
@@ -314,6 +323,7 @@ def add_view(sub: argparse._SubParsersAction) -> None:
 
 
 def run_view(args: argparse.Namespace) -> int:
+    from ..progress import starting
     from ..viz.stream import ViewerSpec
 
     if args.output is not None:
@@ -325,8 +335,10 @@ def run_view(args: argparse.Namespace) -> int:
         spec = ViewerSpec("save", str(args.output), overwrite=args.overwrite)
     else:
         spec = viewer_spec_from_args(args)
+    starting(f"logging {args.file}" + (f" with {args.model}" if args.model else "")
+             + (f" into {args.output}" if args.output else " to the viewer"))
     summary = view_recording(args.file, spec, model=args.model, include_truth=args.truth,
-                             adc_stride=args.adc_stride, reprocess=args.reprocess)
+                             adc_stride=args.adc_stride, reprocess=args.reprocess, progress=not args.quiet)
     for note in summary.notes:
         print(f"note: {note}")
     if summary.viewer_errors:

@@ -1,0 +1,136 @@
+"""``crankpress warm``: compile every numba kernel the commands use, ahead of the first real run.
+
+numba compiles a kernel the first time it is called with given argument types and keeps the
+machine code in its on-disk cache (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
+every kernel of crankpress is ``cache=True``. ``warm`` runs the commands themselves on a small
+simulated test bed in a temporary folder (a coast-down, a fired and a motored test point, a
+tooth wheel, a model of a few epochs), so that exactly the kernels and argument types a real
+run uses are compiled; ``make`` runs it once after installing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from .options import add_command, add_quiet
+
+__all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "COMMANDS"]
+
+#: How long ``warm`` takes with an empty cache on a 2-core machine, s (what it says it will take).
+WARM_S = 150.0
+
+
+def add_warm(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "warm", run_warm,
+        help="compile every numba kernel ahead, so that the first record/process/train does not wait",
+        description=(
+            "Compile the numba kernels of record, calibrate, process, tdc, train, predict and evaluate "
+            "by running those commands on a small simulated test bed in a temporary folder, and keep "
+            "them in numba's on-disk cache (beside the sources, or under NUMBA_CACHE_DIR). A first run "
+            "on a new machine (or after an update) then loads them instead of compiling for a minute; "
+            "`make` runs it once after installing. With a warm cache it only checks them (a few seconds "
+            "per command)."
+        ),
+        epilog="example:\n  crankpress warm",
+    )
+    add_quiet(p)
+
+
+def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
+    """``(label, argv)`` of the commands ``warm`` runs, in order, writing into ``folder``: every
+    kernel a command of the README's tour and of docs/tutorial.md uses is called by one of them."""
+    d = str(folder)
+    return [
+        ("record a coast-down", ["record", "--coast-down", "-o", f"{d}/coast.mcap"]),
+        ("calibrate", ["calibrate", f"{d}/coast.mcap", "-o", f"{d}/encoder.json"]),
+        ("record a test point", ["record", "--rpm", "1000", "--load", "10", "--cycles", "40",
+                                 "-o", f"{d}/fired.mcap"]),
+        ("process", ["process", f"{d}/fired.mcap", "--encoder", f"{d}/encoder.json", "-o", f"{d}/fired_p.mcap"]),
+        ("record motored cycles", ["record", "--motored", "--rpm", "1000", "--cycles", "20",
+                                   "-o", f"{d}/motored.mcap"]),
+        ("tdc", ["tdc", f"{d}/motored.mcap", "--encoder", f"{d}/encoder.json"]),
+        ("tdc --fired", ["tdc", f"{d}/fired.mcap", "--encoder", f"{d}/encoder.json", "--fired"]),
+        ("record a tooth wheel", ["record", "--source", "sim-teeth", "--cycles", "20", "-o", f"{d}/teeth.mcap"]),
+        ("process a tooth wheel", ["process", f"{d}/teeth.mcap", "-o", f"{d}/teeth_p.mcap"]),
+        ("train", ["train", f"{d}/fired_p.mcap", "-o", f"{d}/model", "--epochs", "2", "--train-cycles", "10",
+                   "--val-cycles", "5", "--gap", "0"]),
+        ("predict", ["predict", f"{d}/model.json", f"{d}/fired_p.mcap", "-o", f"{d}/pred.mcap"]),
+        ("evaluate", ["evaluate", f"{d}/model.json", f"{d}/fired_p.mcap"]),
+    ]
+
+
+def package_kernels() -> list[Any]:
+    """Every numba dispatcher (``@njit`` kernel) of crankpress's stages (acquire, process, model),
+    their modules imported (each must be ``cache=True`` for ``warm`` to keep it)."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    found: dict[int, Any] = {}
+    for package in ("acquire", "process", "model"):
+        root = importlib.import_module(f"crankpress.{package}")
+        for info in pkgutil.walk_packages(root.__path__, f"crankpress.{package}."):
+            if info.name.endswith("nidaqmx_source"):  # needs the NI driver's package to import
+                continue
+            module = importlib.import_module(info.name)
+            for value in vars(module).values():
+                if isinstance(value, CPUDispatcher) and value.py_func.__module__ == info.name:
+                    found[id(value)] = value
+    return list(found.values())
+
+
+def cache_location() -> str:
+    """Where numba keeps the compiled kernels: ``NUMBA_CACHE_DIR``, else beside the sources."""
+    where = os.environ.get("NUMBA_CACHE_DIR")
+    return where if where else "the __pycache__ folders beside crankpress's sources"
+
+
+@contextlib.contextmanager
+def _captured() -> Iterator[tuple[io.StringIO, io.StringIO]]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        yield out, err
+
+
+def run_warm(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ..progress import bar
+    from ..wording import seconds
+    from . import main
+
+    print("compiling the numba kernels of record, calibrate, process, tdc, train, predict and evaluate ahead",
+          flush=True)
+    print(f"  into {cache_location()}", flush=True)
+    print(f"  (about {seconds(WARM_S)} on 2 cores with an empty cache; a few seconds a command once cached)",
+          flush=True)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="crankpress-warm-") as tmp:
+        steps = warm_steps(Path(tmp))
+        with bar(len(steps), "warming", "steps", quiet=args.quiet) as shown:
+            for label, argv in steps:
+                shown.set_postfix_str(label)
+                with _captured() as (_, err):
+                    status = main([*argv, "-q"])
+                if status != 0:
+                    last = (err.getvalue().strip().splitlines() or ["no message"])[-1]
+                    shown.close()
+                    print(f"error: warm: step '{label}' (crankpress {argv[0]}) ended with status {status}: "
+                          f"{last}", file=sys.stderr)
+                    return 2
+                shown.update(1)
+    print(f"warm: done in {seconds(time.perf_counter() - t0)}; the commands now start without compiling")
+    return 0
+
+
+COMMANDS = (add_warm,)
