@@ -21,6 +21,7 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
+	$(BIN)/crankpress warm
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -346,7 +346,7 @@ def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary."""
     lines = [f"wrote {s.path}" if s.path.exists() else f"processed into nothing ({s.path} not kept)",
              f"  {seconds(s.data_s)} of data in {seconds(s.wall_s)} "
-             f"({factor(s.data_s / max(s.wall_s, 1e-9))} real time)"]
+             f"({factor(s.data_s / s.wall_s if s.wall_s > 0 else float('inf'))} real time)"]
     if s.engine:
         lines.append("  " + s.engine)
     for name, count in sorted(s.counts.items()):

@@ -87,7 +87,7 @@ def _point(text: str) -> tuple[float, float]:
 
 def add_demo(sub: argparse._SubParsersAction) -> None:
     from ..model.ragd import RagdConfig
-    from .options import SEED
+    from .options import SEED, add_quiet
 
     p = sub.add_parser(
         "demo",
@@ -133,7 +133,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
                         "and spawn a viewer too where a display exists)")
     p.add_argument("--no-multi", action="store_true",
                    help="leave out the multi-condition model (its recordings, training and scoring)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    add_quiet(p, "no progress bars")
     p.set_defaults(func=run_demo)
 
 
@@ -155,8 +155,9 @@ def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
         print(f"  reusing {out}")
         return out
     s = process_recording(raw, out, calibration=cal, progress=not quiet)
+    rate = s.data_s / s.wall_s if s.wall_s > 0 else float("inf")
     print(f"  processed {raw.name}: {s.counts.get('MergedPressure', 0)} cycles, "
-          f"{len(s.excluded_revolutions)} revolutions excluded, {factor(s.data_s / max(s.wall_s, 1e-9))} real time")
+          f"{len(s.excluded_revolutions)} revolutions excluded, {factor(rate)} real time")
     return out
 
 
@@ -165,6 +166,9 @@ def _raw_name(out: Path, rpm: float, nm: float, cycles: int, seed: int) -> Path:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from ..progress import starting
+
+    starting(f"demo: the whole job on the simulated test bed, into {args.out_dir}/ (effort {args.effort})")
     import numpy as np
 
     from ..acquire.sim.testbed import SimTestBed

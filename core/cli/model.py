@@ -615,6 +615,9 @@ def add_study(sub: argparse._SubParsersAction) -> None:
 
 
 def run_study_cmd(args: argparse.Namespace) -> int:
+    from ..progress import starting
+
+    starting(f"study: recording, training and scoring into {args.output}")
     from .study import StudySettings, run_study
 
     kw: dict[str, Any] = {"output": str(args.output), "work_dir": str(args.work_dir), "jobs": args.jobs}

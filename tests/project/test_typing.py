@@ -27,6 +27,8 @@ ANNOTATED_MODULES = [
     "crankpress.documents",
     "crankpress.number_format",
     "crankpress.wording",
+    "crankpress.progress",
+    "crankpress.cli.warm",
     "crankpress.plausibility",
     "crankpress.engine",
     "crankpress.engine_description",
