@@ -30,14 +30,17 @@ typical session (docs/tutorial.md walks through it):
 """
 
 
-#: The module of ``crankpress.cli`` that registers each command. :func:`main` builds the parser
-#: of the one command it runs from its module only (``crankpress train``'s defaults import the
-#: model and numba, a second that every other command would wait before its first line), the
-#: full parser for ``--help`` and an unknown name; tests/cli/test_progress_cli.py checks it.
-COMMAND_MODULES = {"demo": "demo", "record": "record", "import": "record", "sim-config": "record",
-                   "info": "recordings", "recover": "recordings", "engine-config": "engine",
-                   "calibrate": "process", "process": "process", "tdc": "tdc", "train": "model",
-                   "evaluate": "model", "predict": "model", "study": "model", "view": "viewer", "warm": "warm"}
+#: The function of ``crankpress.cli`` that registers each command (``module.function``).
+#: :func:`main` builds the parser of the one command it runs with that function only
+#: (``crankpress train``'s defaults import the model and numba, a second that every other
+#: command would wait before its first line), the full parser for ``--help`` and an unknown
+#: name; tests/cli/test_progress_cli.py checks it against the full parser.
+COMMAND_MODULES = {"demo": "demo.add_demo", "record": "record.add_record", "import": "record.add_import",
+                   "sim-config": "record.add_sim_config", "info": "recordings.add_info",
+                   "recover": "recordings.add_recover", "engine-config": "engine.add_engine_config",
+                   "calibrate": "process.add_calibrate", "process": "process.add_process", "tdc": "tdc.add_tdc",
+                   "train": "model.add_train", "evaluate": "model.add_evaluate", "predict": "model.add_predict",
+                   "study": "model.add_study", "view": "viewer.add_view", "warm": "warm.add_warm"}
 
 
 def command_named(argv: Sequence[str]) -> str | None:
@@ -50,7 +53,7 @@ def command_named(argv: Sequence[str]) -> str | None:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered; with ``command`` (a key of
-    :data:`COMMAND_MODULES`), only the commands of its module."""
+    :data:`COMMAND_MODULES`), only that one."""
     import argparse
 
     parser = argparse.ArgumentParser(
@@ -65,11 +68,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     if command is not None:
         import importlib
 
-        module = importlib.import_module(f"{__name__}.{COMMAND_MODULES[command]}")
-        for add in getattr(module, "COMMANDS", None) or (module.add_demo,):
-            add(sub)
-        for name, command_parser in sub.choices.items():
-            command_parser.set_defaults(command=name)
+        module_name, function = COMMAND_MODULES[command].rsplit(".", 1)
+        getattr(importlib.import_module(f"{__name__}.{module_name}"), function)(sub)
+        sub.choices[command].set_defaults(command=command)
         return parser
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE

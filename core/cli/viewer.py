@@ -324,7 +324,6 @@ def add_view(sub: argparse._SubParsersAction) -> None:
 
 def run_view(args: argparse.Namespace) -> int:
     from ..progress import starting
-    from ..viz.stream import ViewerSpec
 
     if args.output is not None:
         if args.output.suffix != ".rrd":
@@ -332,11 +331,14 @@ def run_view(args: argparse.Namespace) -> int:
         from ..recording.output import check_output
 
         check_output(args.output, inputs=(args.file, args.model), overwrite=args.overwrite, what="a viewer file")
+    starting(f"logging {args.file}" + (f" with {args.model}" if args.model else "")
+             + (f" into {args.output}" if args.output else " to the viewer"))
+    from ..viz.stream import ViewerSpec  # imports rerun (a second or two)
+
+    if args.output is not None:
         spec = ViewerSpec("save", str(args.output), overwrite=args.overwrite)
     else:
         spec = viewer_spec_from_args(args)
-    starting(f"logging {args.file}" + (f" with {args.model}" if args.model else "")
-             + (f" into {args.output}" if args.output else " to the viewer"))
     summary = view_recording(args.file, spec, model=args.model, include_truth=args.truth,
                              adc_stride=args.adc_stride, reprocess=args.reprocess, progress=not args.quiet)
     for note in summary.notes:
