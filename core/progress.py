@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterable, Iterator, Sequence
-from typing import Any, Protocol, TextIO, TypeVar
+from typing import Any, TextIO, TypeVar
 
 __all__ = ["bar_shown", "bar", "track_data", "starting", "files_phrase", "announce_compiling", "compile_notice",
            "BAR_COLUMNS"]
@@ -62,19 +62,16 @@ def bar(total: float | None, desc: str, unit: str = "s", *, quiet: bool = False,
                 bar_format=fmt, dynamic_ncols=False, ncols=BAR_COLUMNS, mininterval=0.2)
 
 
-class _Timed(Protocol):
-    time_s: float
-
-
-T = TypeVar("T", bound=_Timed)
+T = TypeVar("T")
 
 
 def track_data(blocks: Iterable[T], progress: Any, every_s: float = 0.1) -> Iterator[T]:
     """``blocks`` unchanged, advancing ``progress`` (a :func:`bar` in seconds of data) to each
-    block's ``time_s`` every ``every_s`` seconds of data, and to its total at the end."""
+    block's ``time_s`` (a block without one leaves it) every ``every_s`` seconds of data, and to
+    its total at the end."""
     shown = float(progress.n)
     for block in blocks:
-        target = round(block.time_s, 1)
+        target = round(float(getattr(block, "time_s", shown)), 1)
         if progress.total:
             target = min(target, progress.total)
         if target - shown >= every_s:

@@ -51,9 +51,9 @@ def command_named(argv: Sequence[str]) -> str | None:
     return None
 
 
-def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The argument parser with every subcommand registered; with ``command`` (a key of
-    :data:`COMMAND_MODULES`), only that one."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered; with ``only`` (a key of
+    :data:`COMMAND_MODULES`), that one alone."""
     import argparse
 
     parser = argparse.ArgumentParser(
@@ -65,12 +65,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    if command is not None:
+    if only is not None:
         import importlib
 
-        module_name, function = COMMAND_MODULES[command].rsplit(".", 1)
+        module_name, function = COMMAND_MODULES[only].rsplit(".", 1)
         getattr(importlib.import_module(f"{__name__}.{module_name}"), function)(sub)
-        sub.choices[command].set_defaults(command=command)
+        sub.choices[only].set_defaults(command=only)
         return parser
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
