@@ -40,7 +40,8 @@ COMMAND_MODULES = {"demo": "demo.add_demo", "record": "record.add_record", "impo
                    "recover": "recordings.add_recover", "engine-config": "engine.add_engine_config",
                    "calibrate": "process.add_calibrate", "process": "process.add_process", "tdc": "tdc.add_tdc",
                    "train": "model.add_train", "evaluate": "model.add_evaluate", "predict": "model.add_predict",
-                   "study": "model.add_study", "view": "viewer.add_view", "warm": "warm.add_warm"}
+                   "study": "model.add_study", "view": "viewer.add_view", "plot": "plot.add_plot",
+                   "warm": "warm.add_warm"}
 
 
 def command_named(argv: Sequence[str]) -> str | None:
@@ -75,6 +76,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
     from .model import COMMANDS as MODEL
+    from .plot import COMMANDS as PLOT
     from .process import COMMANDS as PROCESS
     from .record import add_import, add_record, add_sim_config
     from .recordings import add_info, add_recover
@@ -84,7 +86,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + (add_warm,):
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT + (add_warm,):
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)
