@@ -44,13 +44,24 @@ def test_bar_is_shown_on_a_terminal_only_and_not_with_quiet():
     assert bar_shown(False, closed) is False
 
 
+def _read_all(fd: int) -> str:
+    """Everything written to the terminal whose main end is ``fd`` so far."""
+    sel = selectors.DefaultSelector()
+    sel.register(fd, selectors.EVENT_READ)
+    data = b""
+    while sel.select(timeout=0.5):
+        data += os.read(fd, 65536)
+    return data.decode()
+
+
 def test_bar_draws_into_a_terminal_and_nothing_into_a_pipe():
     main_fd, tty_fd = pty.openpty()
+    fcntl.ioctl(tty_fd, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
     with os.fdopen(tty_fd, "w") as tty:
         with bar(7.2, "processing x.mcap", stream=tty) as b:
             b.update(3.6)
         tty.flush()
-        drawn = os.read(main_fd, 4096).decode()
+        drawn = _read_all(main_fd)
     os.close(main_fd)
     assert "processing x.mcap:  50%|" in drawn and "3.6/7.2 s" in drawn
     piped = io.StringIO()
