@@ -102,17 +102,15 @@ def files_phrase(paths: Sequence[object], noun: str = "recording") -> str:
 #: them, and how long numba takes to compile those a command uses on a 2-core machine, s
 #: (measured with an empty cache: the simulator 8-14 s, an encoder recording's processing
 #: 65 s, training with its baselines 30 s).
-COMPILE_S = {"acquire": ("simulator and importer", 10.0), "process": ("processing", 60.0),
-             "model": ("model", 30.0)}
+COMPILE_S = {"acquire": ("acquisition", 10.0), "process": ("processing", 60.0), "model": ("model", 30.0)}
 
 
 def compile_notice(stage: str) -> str:
     """The line :func:`announce_compiling` prints for the kernels of ``stage`` (a key of
-    :data:`COMPILE_S`, or any other name), their time said as an estimate (``about 60 s``)."""
-    what, about_s = COMPILE_S.get(stage, (stage, 30.0))
+    :data:`COMPILE_S`), their time said as an estimate (``about 60 s``); at most 100 characters."""
+    what, about_s = COMPILE_S[stage]
     about = f"{max(5, round(about_s / 5) * 5):.0f} s" if about_s < 90 else f"{round(about_s / 60)} min"
-    return (f"note: compiling the {what} kernels once (about {about} on 2 cores); later runs load them "
-            "from numba's cache (`crankpress warm` compiles them all ahead)")
+    return f"note: compiling the {what} kernels once, about {about} (`crankpress warm` does it ahead)"
 
 
 #: The stream :func:`announce_compiling` writes to (``[]``: not armed) and the stages it has named.
@@ -142,8 +140,8 @@ def announce_compiling(stream: TextIO | None = None) -> None:
             dispatcher = (ev.data or {}).get("dispatcher")
             module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
             parts = module.split(".")
-            stage = parts[1] if len(parts) > 1 and parts[0] == "crankpress" else "numba"
-            if _notice and stage not in _named:
+            stage = parts[1] if len(parts) > 1 and parts[0] == "crankpress" else None
+            if _notice and stage in COMPILE_S and stage not in _named:  # numba's own helpers: within ours
                 _named.add(stage)
                 from tqdm import tqdm
 

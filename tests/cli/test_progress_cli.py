@@ -119,9 +119,13 @@ def test_a_real_time_factor_never_reads_0x():
     assert line == "  114 s of data in 0 s (- real time)"
 
 
-def test_compile_notice_says_the_stage_and_an_estimate():
-    assert compile_notice("process").startswith("note: compiling the processing kernels once (about 60 s")
-    assert "crankpress warm" in compile_notice("model")
+def test_compile_notice_says_the_stage_and_an_estimate_in_one_line():
+    from crankpress.progress import COMPILE_S
+    from crankpress.wording import MAX_LINE_CHARS
+
+    assert compile_notice("process").startswith("note: compiling the processing kernels once, about 60 s ")
+    for stage in COMPILE_S:
+        assert "crankpress warm" in compile_notice(stage) and len(compile_notice(stage)) <= MAX_LINE_CHARS
 
 
 def _run_timed(argv, env, cwd, stderr_tty=False):
