@@ -32,19 +32,32 @@ typical session (docs/tutorial.md walks through it):
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand registered."""
-    import argparse
+#: The function of ``crankpress.cli`` that registers each command (``module.function``).
+#: :func:`main` builds the parser of the one command it runs with that function only
+#: (``crankpress train``'s defaults import the model and numba, a second that every other
+#: command would wait before its first line), the full parser for ``--help`` and an unknown
+#: name; tests/cli/test_progress_cli.py checks it against the full parser.
+COMMAND_MODULES = {"demo": "demo.add_demo", "record": "record.add_record", "import": "record.add_import",
+                   "sim-config": "record.add_sim_config", "info": "recordings.add_info",
+                   "recover": "recordings.add_recover", "engine-config": "engine.add_engine_config",
+                   "calibrate": "process.add_calibrate", "process": "process.add_process", "tdc": "tdc.add_tdc",
+                   "train": "model.add_train", "evaluate": "model.add_evaluate", "predict": "model.add_predict",
+                   "study": "model.add_study", "view": "viewer.add_view", "plot": "plot.add_plot",
+                   "warm": "warm.add_warm"}
 
-    from .demo import add_demo
-    from .engine import COMMANDS as ENGINE
-    from .model import COMMANDS as MODEL
-    from .plot import COMMANDS as PLOT
-    from .process import COMMANDS as PROCESS
-    from .record import add_import, add_record, add_sim_config
-    from .recordings import add_info, add_recover
-    from .tdc import COMMANDS as TDC
-    from .viewer import COMMANDS as VIZ
+
+def command_named(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` runs when only ``--debug`` comes before it (else None: the full parser)."""
+    for word in argv:
+        if word != "--debug":
+            return word if word in COMMAND_MODULES else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered; with ``only`` (a key of
+    :data:`COMMAND_MODULES`), that one alone."""
+    import argparse
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -55,9 +68,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    if only is not None:
+        import importlib
+
+        module_name, function = COMMAND_MODULES[only].rsplit(".", 1)
+        getattr(importlib.import_module(f"{__name__}.{module_name}"), function)(sub)
+        sub.choices[only].set_defaults(command=only)
+        return parser
+    from .demo import add_demo
+    from .engine import COMMANDS as ENGINE
+    from .model import COMMANDS as MODEL
+    from .plot import COMMANDS as PLOT
+    from .process import COMMANDS as PROCESS
+    from .record import add_import, add_record, add_sim_config
+    from .recordings import add_info, add_recover
+    from .tdc import COMMANDS as TDC
+    from .viewer import COMMANDS as VIZ
+    from .warm import add_warm
+
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT:
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT + (add_warm,):
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)
@@ -209,7 +240,7 @@ def _run(argv: Sequence[str] | None) -> int:
     from ..recording.output import declare_output, reading
     from .options import check_inputs, input_arguments, input_paths
 
-    parser = build_parser()
+    parser = build_parser(command_named(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()
