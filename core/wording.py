@@ -5,14 +5,16 @@
   precision it deserves (``0.43x``, ``8.2x``, ``114x``); never ``0x``.
 * :func:`seconds` - a duration of data or of wall clock (``0.0530 s``, ``2.85 s``, ``48.0 s``,
   ``3 min 12 s``); never ``0.0 s`` for a duration that is not nothing.
-* :data:`MAX_LINE_CHARS` - the widest line a command prints (tables wrap or split to fit).
+* :data:`MAX_LINE_CHARS` - the widest line a command prints (tables wrap or split to fit);
+  :func:`fit` wraps a line of text to it.
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 
-__all__ = ["MAX_LINE_CHARS", "plural", "factor", "seconds"]
+__all__ = ["MAX_LINE_CHARS", "plural", "factor", "seconds", "fit"]
 
 #: The widest line any command prints, in characters.
 MAX_LINE_CHARS = 100
@@ -63,3 +65,14 @@ def seconds(value_s: float) -> str:
         return f"{value_s:.0f} s"
     minutes, rest = divmod(round(value_s), 60)
     return f"{minutes} min {rest} s"
+
+
+def fit(line: str) -> str:
+    """``line`` wrapped at spaces into lines of at most :data:`MAX_LINE_CHARS` characters, the
+    continuation lines indented two spaces more than ``line`` (a word longer than that is left whole)."""
+    if len(line) <= MAX_LINE_CHARS:
+        return line
+    indent = line[:len(line) - len(line.lstrip())]
+    return "\n".join(textwrap.wrap(line.strip(), MAX_LINE_CHARS, initial_indent=indent,
+                                    subsequent_indent=indent + "  ", break_long_words=False,
+                                    break_on_hyphens=False))

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from ..conventions import rad_s_to_rpm, revolutions_per_time_rpm
 from ..engine_description import EngineDescription, EngineSource
 from ..recording import blocks as B
-from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, RecordingInfo, RecordingKind
+from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, RecordingInfo, RecordingKind
 from ..recording.output import check_output
 from ..recording.reader import open_recording
 from .calibration import EncoderCalibration
@@ -96,10 +96,12 @@ def no_usable_result(s: ProcessSummary) -> str | None:
     ``record --process``). With pressure processed, a usable result is at least one cylinder-cycle
     without a :class:`~crankpress.recording.blocks.CycleFlag`; without pressure, derived
     kinematics."""
+    from ..wording import plural
+
     derived = sum(n for name, n in s.counts.items() if name != "Marker")
     why = ""
     if s.excluded_revolutions:
-        why = f"; {len(s.excluded_revolutions)} revolutions excluded, e.g. {s.excluded_revolutions[0]}"
+        why = f"; {plural(len(s.excluded_revolutions), 'revolution')} excluded, e.g. {s.excluded_revolutions[0]}"
     elif s.warnings:
         why = f"; {s.warnings[0]}"
     if not derived:
@@ -109,7 +111,8 @@ def no_usable_result(s: ProcessSummary) -> str | None:
     if not s.flags:
         return "no complete cycle" + why
     if all(s.flags):
-        return f"every one of the {len(s.flags)} cylinder-cycles is flagged (see the warnings above)"
+        return ("the one cylinder-cycle is flagged" if len(s.flags) == 1 else
+                f"every one of the {len(s.flags)} cylinder-cycles is flagged") + " (see the warnings above)"
     return None
 
 
@@ -239,7 +242,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
     note = engine_note or engine_provenance(info, engine)
     source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
     t0_ns, t1_ns = rec.time_range_ns()
-    total = (t1_ns - t0_ns) / 1e9
+    duration = info.duration_s  # the recording's one duration; the derived file stores it
+    total = duration if duration is not None else (t1_ns - t0_ns) / 1e9
     summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
@@ -257,7 +261,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite,
-                      provenance={"engine": note})
+                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})})
     finally:
         bar.close()
     if check and config.tdc_offset_deg is not None:
@@ -354,9 +358,12 @@ def mean_omega_over_angle_rpm(rec: Recording) -> float | None:
 
 
 def format_summary(s: ProcessSummary) -> str:
-    """Readable end-of-run summary."""
+    """Readable end-of-run summary (every line at most :data:`~crankpress.wording.MAX_LINE_CHARS` wide)."""
+    from ..wording import factor, fit, plural, seconds
+
     lines = [f"wrote {s.path}" if s.path.exists() else f"processed into nothing ({s.path} not kept)",
-             f"  {s.data_s:.1f} s of data in {s.wall_s:.1f} s ({s.data_s / max(s.wall_s, 1e-9):.0f}x real time)"]
+             f"  {seconds(s.data_s)} of data in {seconds(s.wall_s)} "
+             f"({factor(s.data_s / s.wall_s if s.wall_s > 0 else float('inf'))} real time)"]
     if s.engine:
         lines.append("  " + s.engine)
     for name, count in sorted(s.counts.items()):
@@ -372,13 +379,14 @@ def format_summary(s: ProcessSummary) -> str:
     for w in s.warnings:
         lines.append(f"  warning: {w}" + (f"; {s.advice}" if s.advice and "synchronised" in w else ""))
     if s.excluded_revolutions:
-        lines.append(f"  {len(s.excluded_revolutions)} revolutions excluded, e.g. {s.excluded_revolutions[0]}")
+        lines.append(f"  {plural(len(s.excluded_revolutions), 'revolution')} excluded, "
+                     f"e.g. {s.excluded_revolutions[0]}")
         if s.advice:
             lines.append(f"  ({s.advice})")
     if s.skipped_cycles:
-        lines.append(f"  {len(s.skipped_cycles)} cylinder-cycles skipped (ends of the record, excluded "
+        lines.append(f"  {plural(len(s.skipped_cycles), 'cylinder-cycle')} skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
-    return "\n".join(lines)
+    return "\n".join(fit(line) for line in lines)
 
 
 def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
@@ -389,6 +397,7 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     every cycle's cylinder, saturation fraction and highest sample), and a warning instead of a
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`)."""
     from ..recording.blocks import CycleFlag
+    from ..wording import fit, plural
     from .flags import cov_problem, flag_counts, saturation_warnings
 
     lines: list[str] = []
@@ -403,7 +412,7 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
         if flag is CycleFlag.SATURATED and len(clipped) == len(flags):
             lines.extend("  warning: " + w for w in saturation_warnings(flags, clipped))
             continue
-        lines.append(f"  warning: {n} of {len(flags)} cylinder-cycles flagged {flag.name}: {what[flag]}")
+        lines.append(f"  warning: {n} of {plural(len(flags), 'cylinder-cycle')} flagged {flag.name}: {what[flag]}")
     good = np.array([f == 0 for f in flags], dtype=bool)
     if not good.any():
         lines.append("  warning: no unflagged cylinder-cycle: no Pmax or IMEP printed")
@@ -415,5 +424,6 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
         cov = "COV not a spread: " + problem if problem else f"COV {100 * v.std() / v.mean():{cfmt}} %"
         parts.append(f"{name} {v.mean():{fmt}} {unit} ({cov})")
     n_out = int((~good).sum())
-    lines.append("  " + ", ".join(parts) + (f" over the {int(good.sum())} unflagged cylinder-cycles" if n_out else ""))
-    return lines
+    over = f" over the {plural(int(good.sum()), 'unflagged cylinder-cycle')}" if n_out else ""
+    lines.append("  " + ", ".join(parts) + over)
+    return [fit(line) for line in lines]

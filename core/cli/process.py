@@ -69,6 +69,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from ..recording.reader import open_recording
 
     check_output(args.output, inputs=(args.file,), what="a calibration")
+    from ..wording import plural
+
     rec = open_recording(args.file)
     teeth = [t.topic for t in rec.topics() if t.topic.startswith("/raw/teeth/")]
     mode = rec.metadata.get("test_point", {}).get("mode")
@@ -80,8 +82,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
         tcal = learn_tooth_angles_from_blocks(read_blocks(rec, teeth[:1]),
                                               method=args.method, source=args.file.name)
         tcal.save(args.output, inputs=(args.file,))
-        print(f"wrote {args.output}: {tcal.teeth - tcal.missing} tooth angles from {tcal.revolutions_used} "
-              f"revolutions ({args.method}); tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
+        print(f"wrote {args.output}: {plural(tcal.teeth - tcal.missing, 'tooth angle')} from "
+              f"{plural(tcal.revolutions_used, 'revolution')} ({args.method}); "
+              f"tooth errors RMS {np.std(tcal.error_deg):.4f} deg")
         return 0
     if args.method != "coast_down":
         raise ValueError(f"--method {args.method}: {args.file} is an encoder recording, calibrated from a coast-down "
@@ -97,7 +100,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     cal.save(args.output, inputs=(args.file,))
     err = cal.mark_deg - np.arange(cal.ppr) * 360.0 / cal.ppr
     print(f"wrote {args.output}")
-    print(f"  {cal.revolutions_used} revolutions used; mark errors: RMS {err.std():.4f} deg, "
+    print(f"  {plural(cal.revolutions_used, 'revolution')} used; mark errors: RMS {err.std():.4f} deg, "
           f"range {err.min():+.4f} .. {err.max():+.4f} deg")
     print(f"  scatter between revolutions {cal.spread_rms_deg:.5f} deg RMS, "
           f"standard error of the table {cal.std_error_rms_deg:.5f} deg RMS")

@@ -231,7 +231,9 @@ def run_record(args: argparse.Namespace) -> int:
                          "add --process, or leave it out and give it to `crankpress process` later")
     if refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
+    from ..recording.info import SOURCE_DURATION_KEY, read_info
     from ..recording.output import declare_output
+    from ..wording import fit
     from .viewer import block_listener, check_viewer_save, open_job_viewer
 
     declare_output(out, "output")
@@ -257,6 +259,9 @@ def run_record(args: argparse.Namespace) -> int:
             assert derived is not None  # made together by _live_processing
             if stopped is None:
                 live.finish()
+                duration = read_info(out).duration_s  # the raw recording's, stored in the processed file
+                if duration is not None:
+                    derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
                 derived.close()
             else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
                 from ..acquire.capture import mark_interrupted
@@ -275,16 +280,14 @@ def run_record(args: argparse.Namespace) -> int:
     if live is not None:
         assert derived is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
-        print(f"live processing wrote {derived.kept_path or derived.path}: {counts}")
+        print(fit(f"live processing wrote {derived.kept_path or derived.path}: {counts}"))
     if viewer is not None:
         viewer.close()
-    size = out.stat().st_size
     print(f"\nrecorded {out}")
-    print(f"  {summary.duration_s:.2f} s of data, {summary.messages} messages, "
-          f"{size / 1e6:.1f} MB on disk ({summary.bytes_data / max(size, 1):.1f}x compression)")
+    print(data_line(out, summary.messages))
+    print(size_line(out, summary.bytes_data))
     print(f"  {summary.wall_s:.1f} s wall clock = {summary.realtime_factor:.1f}x real time")
-    for name, count in sorted(summary.counts.items()):
-        print(f"  {name:<16} {count:>7} blocks")
+    _print_block_counts(summary.counts)
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
@@ -292,14 +295,43 @@ def run_record(args: argparse.Namespace) -> int:
     return say_interrupted(out, summary, stopped)
 
 
+def data_line(path: Path, messages: int) -> str:
+    """The report's line on how much data a new recording holds: its duration (the one
+    :attr:`~crankpress.recording.info.RecordingInfo.duration_s`) and its messages."""
+    from ..recording.info import read_info
+    from ..wording import plural, seconds
+
+    duration = read_info(path).duration_s
+    span = "no raw samples or edges" if duration is None else f"{seconds(duration)} of data"
+    return f"  {span} (from the first to the last sample or edge), {plural(messages, 'message')}"
+
+
+def size_line(path: Path, bytes_data: int) -> str:
+    """The report's line on a new recording's size on disk against the messages it holds."""
+    size = path.stat().st_size
+    share = f"{100 * size / bytes_data:.0f} % of" if bytes_data else "for"
+    return (f"  {size / 1e6:.2f} MB on disk: {share} the {bytes_data / 1e6:.2f} MB of messages it holds "
+            "(compressed, with its metadata)")
+
+
+def _print_block_counts(counts: dict) -> None:
+    """One line per block type written, with its count."""
+    from ..wording import plural
+
+    for name, count in sorted(counts.items()):
+        print(f"  {name:<16} {plural(count, 'block'):>14}")
+
+
 def _print_stream_counts(source: Source) -> None:
     """Frame and fault counts of a CAN tooth stream (nothing for other sources)."""
     dec = getattr(source, "decoder", None)
     if dec is None:
         return
+    from ..wording import plural
+
     c = dec.counts
-    print(f"  CAN: {c['frames']} stream frames ({c['status_frames']} status), {c['teeth']} teeth, "
-          f"{c['ignored_frames']} frames of other ids ignored")
+    print(f"  CAN: {plural(c['frames'], 'stream frame')} ({c['status_frames']} status), "
+          f"{plural(c['teeth'], 'tooth', 'teeth')}, {plural(c['ignored_frames'], 'frame')} of other ids ignored")
     faults = {k: v for k, v in c.items() if k in dec.FAULT_KINDS and v}
     if faults:
         print("  marked in /events: " + ", ".join(f"{k}={v}" for k, v in faults.items()))
@@ -360,6 +392,8 @@ def _import_source(args: argparse.Namespace) -> Source:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    from ..wording import fit
+
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
     if refuses_existing(args.output, args.overwrite, inputs):
         return 2
@@ -372,14 +406,13 @@ def run_import(args: argparse.Namespace) -> int:
     if stopped is not None:
         print(f"interrupted by {stopped}: nothing written to {args.output} (run the import again)", file=sys.stderr)
         return 130
-    print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
-          f"{summary.duration_s:.2f} s of data")
-    for name, count in sorted(summary.counts.items()):
-        print(f"  {name:<16} {count:>7} blocks")
+    print(fit(f"imported {args.file} -> {args.output}"))
+    print(data_line(args.output, summary.messages))
+    _print_block_counts(summary.counts)
     _print_stream_counts(source)
     notes = getattr(source, "notes", None)  # what a mapped file's import decided (time column, edge lists, glitches)
     for line in notes() if callable(notes) else ():
-        print("  " + line)
+        print(fit("  " + line))
     print(f"next: crankpress info {args.output}")
     return 0
 

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 from .options import add_command, add_input, add_write_options
 
 if TYPE_CHECKING:
+    from ..recording.info import RecordingInfo
     from ..recording.reader import Recording
     from ..recording.scan import ScanResult
 
@@ -61,7 +62,9 @@ def _fmt_section(value: Any, indent: str = "    ") -> list[str]:
 
 def _print_damage(res: ScanResult) -> None:
     """The damaged byte ranges and dropped chunks of a scan, and what recover would keep."""
-    print(f"{res.path}: {len(res.damage)} damaged byte range(s) in {res.size} B:")
+    from ..wording import fit, plural
+
+    print(f"{res.path}: {plural(len(res.damage), 'damaged byte range')} in {res.size} B:")
     for d in res.damage:
         print(f"  {d}")
     for c in res.chunks:
@@ -71,13 +74,13 @@ def _print_damage(res: ScanResult) -> None:
         print(f"  another MCAP file starts at byte {part.start}: files written one after the other")
     if len(res.parts) > 1:
         first = [c for c in res.kept_chunks if res.part_at(c.offset) == 0]
-        print(f"recover would keep the first file's {len(first)} intact chunks ({sum(c.messages for c in first)} "
-              f"messages) and, with --split, write each further file to its own: "
-              f"crankpress recover {res.path} -o FIXED.mcap --split")
+        print(fit(f"recover would keep the first file's {plural(len(first), 'intact chunk')} "
+                  f"({plural(sum(c.messages for c in first), 'message')}) and, with --split, write each further "
+                  f"file to its own: crankpress recover {res.path} -o FIXED.mcap --split"))
         return
-    print(f"recover would keep {len(res.kept_chunks)} of {len(res.chunks)} chunks "
-          f"({res.kept_messages()} messages), {len(res.metadata)} metadata records, "
-          f"{len(res.attachments)} attachments: crankpress recover {res.path} -o FIXED.mcap")
+    print(fit(f"recover would keep {len(res.kept_chunks)} of {plural(len(res.chunks), 'chunk')} "
+              f"({plural(res.kept_messages(), 'message')}), {plural(len(res.metadata), 'metadata record')}, "
+              f"{plural(len(res.attachments), 'attachment')}: crankpress recover {res.path} -o FIXED.mcap"))
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -101,15 +104,18 @@ def run_info(args: argparse.Namespace) -> int:
                 _print_damage(res)
             raise RecordingError(res.summary_line())
         verified = len(res.chunks)
+    from ..recording.info import RecordingInfo
+    from ..wording import fit, plural, seconds
+
     rec = open_recording(args.file)
     topics = rec.topics()
-    t0, t1 = rec.time_range_ns()
+    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
     attachments = rec.attachments()
     if args.json:
         print(json.dumps({
             "file": str(args.file),
             "format_version": rec.format_version,
-            "duration_s": (t1 - t0) / 1e9,
+            "duration_s": rinfo.duration_s,
             "topics": {t.topic: {"message": t.message, "count": t.count} for t in topics},
             "metadata": rec.metadata,
             "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in attachments.items()},
@@ -128,36 +134,36 @@ def run_info(args: argparse.Namespace) -> int:
             if over_angle is not None:
                 tp["omega_mean_over_angle_rpm"] = f"{over_angle:.1f}"
     if tp:
-        print("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items()))
+        print(fit("test point: " + ", ".join(f"{k}={_short(v)}" for k, v in tp.items())))
     from ..process.offline import describe_engine
-    from ..recording.info import RecordingInfo
 
-    rinfo = RecordingInfo.from_metadata(rec.metadata, [t.topic for t in topics], path=args.file)
     if rinfo.kind is not None:
         print(f"kind: {rinfo.kind.value}" + (" (the tooth before the gap left out)"
                                               if rinfo.chain == "teeth" and rinfo.skip_tooth_beside_gap else ""))
-    print(describe_engine(rinfo.engine, rinfo.engine_note))
+    print(fit(describe_engine(rinfo.engine, rinfo.engine_note)))
     stop = rec.metadata.get("interrupted")
     if isinstance(stop, dict) and stop.get("interrupted"):
-        cycles = (f", {stop['cycles']} of {stop['requested_cycles']} cycles"
+        cycles = (f", {stop['cycles']} of {plural(stop['requested_cycles'], 'cycle')}"
                   if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
-        print(f"INTERRUPTED by {stop.get('signal', '?')} after {_short(stop.get('duration_s'))} s of data{cycles}")
-    print(f"duration: {(t1 - t0) / 1e9:.3f} s of log time")
+        kept = rinfo.duration_s if rinfo.duration_s is not None else stop.get("duration_s")
+        print(f"INTERRUPTED by {stop.get('signal', '?')} after "
+              f"{seconds(kept) if isinstance(kept, (int, float)) else '?'} of data{cycles}")
+    print(duration_line(rinfo))
     if verified is not None:
-        print(f"integrity: {verified} chunks, every CRC verified")
+        print(f"integrity: {plural(verified, 'chunk')}, every CRC verified")
     print("topics:")
     for t in topics:
-        print(f"  {t.topic:<24} {t.message:<16} {t.count:>8} messages")
+        print(f"  {t.topic:<24} {t.message:<16} {plural(t.count, 'message'):>17}")
     if any(t.topic == "/raw/adc" for t in topics):
         print("analogue channels:")
-        print("\n".join(_analog_lines(rec)))
+        print("\n".join(fit(line) for line in _analog_lines(rec)))
     if any(t.topic == "/derived/cycles" for t in topics):
         print("per-cycle figures:")
         print("\n".join(_cycle_figure_lines(rec)))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():
-            print(f"  {name} ({media}, {len(data)} bytes)")
+            print(f"  {name} ({media}, {plural(len(data), 'byte')})")
     print("metadata:")
     for section, value in rec.metadata.items():
         if section == "simulator":
@@ -166,6 +172,20 @@ def run_info(args: argparse.Namespace) -> int:
         print(f"  {section}:")
         print("\n".join(_fmt_section(value)))
     return 0
+
+
+def duration_line(info: RecordingInfo) -> str:
+    """``info``'s duration (:attr:`~crankpress.recording.info.RecordingInfo.duration_s`) with what it means."""
+    from ..wording import seconds
+
+    if info.is_processed:
+        source = info.provenance.get("source_recording", "the raw recording")
+        if info.duration_s is None:
+            return f"duration: not stored (that of {source}, the raw recording it was processed from)"
+        return f"duration: {seconds(info.duration_s)} (of {source}, the raw recording it was processed from)"
+    if info.duration_s is None:
+        return "duration: - (no raw samples or edges)"
+    return f"duration: {seconds(info.duration_s)} (from the first to the last sample or edge)"
 
 
 def _cycle_figure_lines(rec: Recording) -> list[str]:
@@ -182,7 +202,9 @@ def _cycle_figure_lines(rec: Recording) -> list[str]:
         return [f"  (the cycle figures cannot be read: {exc})"]
     if not cycles:
         return ["  (no cycle figures)"]
-    lines = [f"  {len(cycles)} cylinder-cycles"]
+    from ..wording import plural
+
+    lines = [f"  {plural(len(cycles), 'cylinder-cycle')}"]
     lines += format_figures([c.pmax_bar for c in cycles], [c.imep_net_bar for c in cycles], [c.flags for c in cycles],
                             [(c.cylinder, c.saturation_fraction, c.pmax_sample_bar) for c in cycles])
     return lines

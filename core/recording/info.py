@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from ..engine_description import DEFAULT_ORIGIN, EngineDescription, EngineSource
 
@@ -25,7 +28,8 @@ if TYPE_CHECKING:
     from .reader import Recording
 
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
-           "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX"]
+           "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX", "RAW_PREFIX",
+           "SOURCE_DURATION_KEY", "block_span_s"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -37,6 +41,11 @@ ADC_TOPIC = "/raw/adc"
 ENCODER_TOPICS = ("/raw/encoder/rev", "/raw/encoder/deg")
 #: Prefix of the raw tooth-wheel topics (``/raw/teeth/<wheel>``).
 TOOTH_PREFIX = "/raw/teeth/"
+#: Prefix of every raw topic (what a source acquired: the span of their data is a recording's duration).
+RAW_PREFIX = "/raw/"
+#: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
+#: holds the duration of the raw recording it was derived from, s.
+SOURCE_DURATION_KEY = "source_duration_s"
 _ENCODER_PREFIX = "/raw/encoder/"
 
 
@@ -136,6 +145,30 @@ def _legacy_declarations(topics: Iterable[str], source_name: str | None) -> tupl
     if any(t.startswith(TOOTH_PREFIX) for t in topics):
         return (RecordingKind.SAMPLED_WHEEL if mapped else RecordingKind.TOOTH_WHEEL), mapped
     return None, mapped
+
+
+def block_span_s(block: object) -> tuple[float, float] | None:
+    """Time of the first and of the last sample, edge or frame of a raw block, s (None for a
+    block of another type or an empty one): the ADC's sample times, the counter's or timer's
+    edges (unwrapped modulo ``2**bits``), the frames' receive times."""
+    from . import blocks as B
+
+    n = len(block) if isinstance(block, (B.AnalogBlock, B.CanFrameBlock, B.CounterBlock, B.ToothBlock)) else 0
+    if n == 0:
+        return None
+    if isinstance(block, B.AnalogBlock):
+        return block.time_s, block.time_s + (n - 1) / block.sample_rate_hz
+    if isinstance(block, B.CanFrameBlock):
+        return float(block.timestamp_s[0]), float(block.timestamp_s[-1])
+    if isinstance(block, (B.CounterBlock, B.ToothBlock)):
+        ticks = block.ticks.astype(np.int64)
+        hz = block.timebase_hz if isinstance(block, B.CounterBlock) else block.timer_hz
+        if isinstance(block, B.CounterBlock) and block.kind == B.CounterKind.PERIOD:
+            span = int(ticks[1:].sum())  # each value: the ticks since the edge before
+        else:
+            span = int((np.diff(ticks) % (1 << block.bits)).sum())
+        return block.time_s, block.time_s + span / hz
+    return None
 
 
 def analog_channel_names(metadata: dict) -> list[str] | None:
@@ -257,6 +290,37 @@ class RecordingInfo:
         if not isinstance(section, dict):
             raise ValueError(f"{self.name}: an angle-domain recording without its {ANGLE_SECTION} metadata")
         return AngleAxis.from_metadata(section, self.name)
+
+    @functools.cached_property
+    def duration_s(self) -> float | None:
+        """The duration of the recording, s: the one definition every command shows.
+
+        A raw recording's is the span of what its source acquired, from the first to the last
+        sample, edge or frame of its raw topics (``/raw/...``, :func:`block_span_s`). A processed
+        file holds no raw topics: its duration is that of the raw recording it was derived from
+        (stored in it when it was written, :data:`SOURCE_DURATION_KEY`). None for a live source,
+        a file without raw data, and a processed file that does not store it.
+        """
+        if self.path is None:
+            return None
+        raw = [t for t in self.topics if t.startswith(RAW_PREFIX)]
+        if not raw:
+            stored = self.provenance.get(SOURCE_DURATION_KEY, self.metadata.get(SOURCE_DURATION_KEY))
+            ok = isinstance(stored, (int, float)) and not isinstance(stored, bool) and stored >= 0
+            return float(stored) if ok else None
+        from .reader import open_recording
+
+        rec = open_recording(self.path)
+        spans = [s for t in raw for b in (rec.end_blocks(t) or ()) if (s := block_span_s(b)) is not None]
+        if not spans:
+            return None
+        return max(last for _, last in spans) - min(first for first, _ in spans)
+
+    @property
+    def is_processed(self) -> bool:
+        """Whether it is a processed (derived) file: no raw topics, derived ones."""
+        return not any(t.startswith(RAW_PREFIX) for t in self.topics) and any(
+            t.startswith("/derived/") for t in self.topics)
 
     @property
     def sampled_wheel(self) -> bool:

@@ -163,6 +163,33 @@ class Recording:
         """All blocks of one topic, in order."""
         return [block for _, _, block in self.iter_messages([topic])]
 
+    def end_blocks(self, topic: str) -> tuple[object, object] | None:
+        """The first and the last block of ``topic`` (None when it has none). A complete file
+        reads only the first and the last chunk that hold the topic; a cut-off one is read whole."""
+        summary = self._index()
+        if summary is None:
+            found = [block for _, _, block in self.iter_messages([topic])]
+            return (found[0], found[-1]) if found else None
+        ids = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
+        chunks = sorted((c for c in summary.chunk_indexes if not c.message_index_offsets
+                         or not ids.isdisjoint(c.message_index_offsets)), key=lambda c: c.chunk_start_offset)
+        channels = _Channels(self.path)
+        channels.schemas.update(summary.schemas)
+        for channel in summary.channels.values():
+            channels.add(channel)
+        ends: list[object] = []
+        with open(self.path, "rb") as f:
+            for index in (chunks[:1] + chunks[-1:]) if len(chunks) > 1 else chunks:
+                try:
+                    records = _chunk_records(f, index, ids)
+                except _DAMAGE as exc:
+                    raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: {exc}; "
+                                         "see `crankpress info`") from exc
+                decoded = [d for r in records if isinstance(r, Message)
+                           and (d := channels.decode(r, {topic})) is not None]
+                ends += [decoded[0][2], decoded[-1][2]] if decoded else []
+        return (ends[0], ends[-1]) if ends else None
+
     def attachments(self) -> dict[str, tuple[str, bytes]]:
         """Attachment name -> (media type, bytes)."""
         if self.complete:
