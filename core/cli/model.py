@@ -16,6 +16,7 @@ from .options import (
     POSITIVE_FLOAT,
     POSITIVE_INT,
     SEED,
+    _ExpandGlobs,
     add_command,
     add_input,
     add_inputs,
@@ -384,19 +385,18 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="score a trained model and its baselines on a processed recording",
         description=(
             "Reconstruct the pressure of every cycle of a processed recording closed loop and "
-            "score it per cycle and cylinder: Pmax error (%%), angle-of-Pmax error (deg) and "
+            "score it per cycle and cylinder: Pmax error (%), angle-of-Pmax error (deg) and "
             "pressure MSE from 30 deg before to 60 deg after firing TDC, as mean (bias), mean "
             "of absolute values and 2 sigma, plus the correlation of reconstructed and measured "
-            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %%) and of MFB50 "
+            "Pmax over cycles and the mean absolute error of the net IMEP (bar, %) and of MFB50 "
             "(deg) per cylinder cycle. On the recording the model was trained on, only the unseen "
             "(test) cycles are scored."
         ),
-        epilog=("examples:\n  crankpress evaluate models/va.json recordings/p1500_processed.mcap\n"
-                "  crankpress evaluate models/map.json rec/p1300_15.mcap rec/p1000_10.mcap"),
+        epilog=("examples:\n  crankpress evaluate --model models/va.json recordings/p1500_processed.mcap\n"
+                "  crankpress evaluate --model models/map.json rec/p1300_15.mcap rec/p1000_10.mcap"),
     )
-    add_input(p, "model", expects="a model .json", names=model_files, help="model JSON (from `crankpress train`)")
-    add_inputs(p, "files", expects="a processed .mcap recording",
-               help="processed recordings (or a quoted glob pattern): a table per recording, then the pooled one")
+    add_model_option(p, "model JSON (from `crankpress train`)", required=True)
+    add_recordings(p, "processed recordings (or a quoted glob pattern): a table per recording, then the pooled one")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown")
     add_engine_option(p, "the processed recording's engine")
 
@@ -451,18 +451,48 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
             "and a warning on stderr."
         ),
-        epilog=("examples:\n  crankpress predict models/va.json recordings/nominal_processed.mcap "
+        epilog=("examples:\n  crankpress predict --model models/va.json recordings/nominal_processed.mcap "
                 "-o recordings/nominal_pred.mcap\n"
-                "  crankpress predict models/map.json rec/p1300_15.mcap rec/p1700_15.mcap -o rec/pred"),
+                "  crankpress predict --model models/map.json rec/p1300_15.mcap rec/p1700_15.mcap -o rec/pred"),
     )
-    add_input(p, "model", expects="a model .json", names=model_files, help="model JSON")
-    add_inputs(p, "files", expects="a processed .mcap recording", help="processed recordings")
+    add_model_option(p, "model JSON (from `crankpress train`)", required=True)
+    add_recordings(p, "processed recordings (or a quoted glob pattern)")
     add_write_options(p, "output MCAP (one recording) or folder (several; created if missing)", required=True,
                       quiet=False)
     add_engine_option(p, "the processed recording's engine")
     from .viewer import add_viewer_argument
 
     add_viewer_argument(p)
+
+
+def add_model_option(parser: argparse.ArgumentParser, help: str, *, required: bool) -> None:
+    """``--model FILE``: the model a command uses (``view``, ``evaluate``, ``predict``), given
+    the same way everywhere; the recordings are the positional arguments (:func:`add_recordings`)."""
+    add_input(parser, "--model", expects="a model .json", names=model_files, required=required, metavar="MODEL",
+              help=help)
+
+
+class _Recordings(_ExpandGlobs):
+    """The recordings of a command that takes ``--model``: a first one that is a model JSON
+    (the model given as a positional argument) is refused, saying to give it as ``--model``."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        first = values[0] if isinstance(values, list) and values else values
+        if isinstance(first, str) and first.lower().endswith(".json"):
+            command = parser.prog.split()[-1]
+            raise argparse.ArgumentError(self, f"{first} is a model: give it as --model {first} "
+                                               f"(crankpress {command} --model MODEL RECORDING ...)")
+        super().__call__(parser, namespace, values, option_string)
+
+
+def add_recordings(parser: argparse.ArgumentParser, help: str, *, nargs: str = "+") -> None:
+    """The positional recordings of a command that takes ``--model`` (:func:`add_model_option`):
+    one (``nargs=None``) or more, quoted glob patterns expanded."""
+    expects = "a processed .mcap recording" if nargs == "+" else "a .mcap recording"
+    action = parser.add_argument("files" if nargs == "+" else "file", nargs=nargs, action=_Recordings,
+                                 metavar="RECORDING" if nargs == "+" else "FILE", help=help)
+    action.expects = expects  # type: ignore[attr-defined]  # read back by input_arguments (getattr)
 
 
 def model_files(path: Path) -> list[Path]:

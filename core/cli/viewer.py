@@ -299,10 +299,10 @@ def add_view(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
-    from .model import model_files
+    from .model import add_model_option
 
-    add_input(p, "--model", expects="a model .json", names=model_files,
-              help="model file: also show its reconstruction and errors")
+    add_model_option(p, "model JSON (from `crankpress train`): also show its reconstruction and errors",
+                     required=False)
     add_output(p, "write the view to this .rrd file instead of a viewer")
     add_overwrite(p)
     add_viewer_argument(p, default="spawn")

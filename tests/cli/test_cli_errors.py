@@ -78,7 +78,7 @@ def _argv(command: str, kind: str, d, out):
     if command in ("evaluate", "predict"):
         bad = _bad(d, kind, ".json", raw)
         tail = ["-o", str(out)] if command == "predict" else []
-        return [command, str(bad), str(proc), *tail], bad
+        return [command, "--model", str(bad), str(proc), *tail], bad
     if command == "view":
         bad = _bad(d, kind, ".mcap", model)
         return ["view", str(bad), "-o", str(d / "v.rrd")], bad
@@ -115,14 +115,14 @@ def test_command_refuses_bad_input_in_one_line(files, command, kind, tmp_path, c
 def test_model_json_that_is_a_list_is_named(tmp_path, files, capsys):
     bad = tmp_path / "list.json"
     bad.write_text("[1, 2, 3]")
-    assert main(["evaluate", str(bad), str(files / "p.mcap")]) == 2
+    assert main(["evaluate", "--model", str(bad), str(files / "p.mcap")]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {bad}") and "JSON object" in err, err
 
 
 def test_evaluate_without_baselines_says_so(tmp_path, files, capsys):
     # the fixture's model was trained with --no-baselines: its STEM.baselines.json is optional
-    assert main(["evaluate", str(files / "m.json"), str(files / "p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(files / "m.json"), str(files / "p.mcap")]) == 0
     capsys.readouterr()
 
 
@@ -196,7 +196,7 @@ def test_evaluate_without_the_baselines_file(files, tmp_path, capsys):
 
     for suffix in (".json", ".npz"):  # the RAGD model alone: no STEM.baselines.json, no curves
         shutil.copy(files / f"m{suffix}", tmp_path / f"m{suffix}")
-    status = main(["evaluate", str(tmp_path / "m.json"), str(files / "p.mcap")])
+    status = main(["evaluate", "--model", str(tmp_path / "m.json"), str(files / "p.mcap")])
     captured = capsys.readouterr()
     assert status == 0, captured.err
     assert "RAGD" in captured.out

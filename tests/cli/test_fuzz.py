@@ -347,7 +347,7 @@ def test_fuzz_model_files(inputs, tmp_path, monkeypatch):
         else:
             victim.write_bytes(mutate_bytes(victim.read_bytes(), rng))
         out = tmp_path / f"pred{i}.mcap"
-        run_case(["predict", str(model), str(inputs["proc"]), "-o", str(out)], [out], monkeypatch)
+        run_case(["predict", "--model", str(model), str(inputs["proc"]), "-o", str(out)], [out], monkeypatch)
 
 
 @pytest.mark.parametrize("which", ["short", "proc"])
@@ -362,7 +362,7 @@ def test_fuzz_recordings_through_process_and_evaluate(inputs, tmp_path, monkeypa
         if which == "short":
             run_case(["process", str(bad), "-o", str(out)], [out], monkeypatch)
         else:
-            run_case(["evaluate", str(inputs["model"]), str(bad)], [], monkeypatch)
+            run_case(["evaluate", "--model", str(inputs["model"]), str(bad)], [], monkeypatch)
 
 
 def test_fuzz_engine_descriptions(inputs, tmp_path, monkeypatch):

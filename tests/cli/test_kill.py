@@ -49,7 +49,7 @@ COMMANDS = {
                ("{o}.mcap",)),
     "import": (["import", "{d}/log.blf", "-q", "-o", "{o}.mcap"], ("{o}.mcap",)),
     "process": (["process", "{d}/run.mcap", "--encoder", "{d}/enc.json", "-q", "-o", "{o}.mcap"], ("{o}.mcap",)),
-    "predict": (["predict", "{d}/m.json", "{d}/p.mcap", "-o", "{o}.mcap"], ("{o}.mcap",)),
+    "predict": (["predict", "--model", "{d}/m.json", "{d}/p.mcap", "-o", "{o}.mcap"], ("{o}.mcap",)),
     "train": (["train", "{d}/p.mcap", "-o", "{o}", *TRAIN], ("{o}.json",)),
     "calibrate": (["calibrate", "{d}/coast.mcap", "-o", "{o}.json"], ("{o}.json",)),
 }

@@ -35,7 +35,7 @@ def test_model_files_are_plain_data(trained):
 
 
 def test_evaluate_scores_only_unseen_cycles(trained, capsys):
-    assert main(["evaluate", str(trained / "m.json"), str(trained / "p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(trained / "m.json"), str(trained / "p.mcap")]) == 0
     out = capsys.readouterr().out
     cs = load_cycles(trained / "p.mcap")
     assert f"{len(cs) - 20} unseen cycles" in out
@@ -48,7 +48,7 @@ def test_evaluate_scores_only_unseen_cycles(trained, capsys):
 
 def test_predict_writes_reconstruction(trained):
     out = trained / "pred.mcap"
-    assert main(["predict", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out)]) == 0
+    assert main(["predict", "--model", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out)]) == 0
     rec = open_recording(out)
     pred = rec.blocks("/model/merged")
     meas = rec.blocks("/derived/merged")

@@ -118,7 +118,7 @@ def test_predict_with_a_damaged_offset_writes_nothing(trained, tmp_path, capsys)
     main_json = _copy(trained, tmp_path)
     _edit_json(main_json, lambda d: d["scaling"].__setitem__("target_offset_bar", 1e308))
     out = tmp_path / "pred.mcap"
-    assert main(["predict", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 2
+    assert main(["predict", "--model", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 2
     assert "scaling.target_offset_bar = 1e+308" in capsys.readouterr().err and not out.exists()
 
 
@@ -127,7 +127,7 @@ def test_a_reconstruction_that_is_no_pressure_is_refused(trained, tmp_path, caps
     main_json = _copy(trained, tmp_path)
     _edit_json(main_json, lambda d: d["scaling"].__setitem__("target_offset_bar", 900.0))
     out = tmp_path / "pred.mcap"
-    assert main(["predict", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 2
+    assert main(["predict", "--model", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert re.search(r"its reconstruction of every cycle of .*p\.mcap is no possible pressure \(cycle \d+: "
                      r"reconstruction from 9\d\d\.?\d* to 9\d\d\.?\d* bar, outside the plausible -50\.\.500 bar\)", err)
@@ -166,7 +166,7 @@ def test_a_model_of_another_engine_warns_and_flags_every_cycle(trained, tmp_path
     """Today: no warning, no flag."""
     other = _engine_file(tmp_path / "other.toml", 86.0)
     out = tmp_path / "pred.mcap"
-    assert main(["predict", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out),
+    assert main(["predict", "--model", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out),
                  "--engine", str(other)]) == 0
     cap = capsys.readouterr()
     assert "its engine is not the one the model was trained on: bore 86 mm (trained 79 mm)" in cap.err
@@ -177,7 +177,7 @@ def test_a_model_of_another_engine_warns_and_flags_every_cycle(trained, tmp_path
     assert len(flags) == n and "bore 86 mm (trained 79 mm)" in flags[0].detail
     assert rec.metadata["prediction"]["outside_validity_cycles"] == n
 
-    assert main(["evaluate", str(trained / "m.json"), str(trained / "p.mcap"), "--engine", str(other)]) == 0
+    assert main(["evaluate", "--model", str(trained / "m.json"), str(trained / "p.mcap"), "--engine", str(other)]) == 0
     cap = capsys.readouterr()
     assert "bore 86 mm (trained 79 mm)" in cap.err
     assert re.search(r"p\.mcap \(1000 rpm, 10 Nm\): (\d+) unseen cycles, \1 of them outside the model's validity "
@@ -188,7 +188,7 @@ def test_the_same_engine_described_by_a_file_is_not_flagged(trained, tmp_path, c
     """A description of the training engine rounded to 0.1 mm (within ENGINE_TOLERANCE) is the same engine."""
     same = _engine_file(tmp_path / "same.toml", 79.1)
     out = tmp_path / "pred.mcap"
-    assert main(["predict", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out),
+    assert main(["predict", "--model", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out),
                  "--engine", str(same)]) == 0
     assert "not the one the model was trained on" not in capsys.readouterr().err
     assert open_recording(out).metadata["prediction"]["outside_validity_cycles"] == 0
@@ -197,13 +197,13 @@ def test_the_same_engine_described_by_a_file_is_not_flagged(trained, tmp_path, c
 def test_another_encoder_is_named_and_an_older_model_loads_with_a_note(trained, tmp_path, capsys):
     main_json = _copy(trained, tmp_path)
     _edit_json(main_json, lambda d: d["provenance"]["validity"].__setitem__("wheel", {"chain": "encoder", "ppr": 720}))
-    assert main(["evaluate", str(main_json), str(trained / "p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(main_json), str(trained / "p.mcap")]) == 0
     assert "its engine is not the one the model was trained on: encoder ppr 360 (trained 720)" in \
         capsys.readouterr().err
     # a model written before the crank signal was recorded: loads, predicts, says what it cannot check
     _edit_json(main_json, lambda d: d["provenance"]["validity"].pop("wheel"))
     out = tmp_path / "pred.mcap"
-    assert main(["predict", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 0
+    assert main(["predict", "--model", str(main_json), str(trained / "p.mcap"), "-o", str(out)]) == 0
     err = capsys.readouterr().err
     assert "note: m.json: the model records no training crank signal (written by an older crankpress)" in err
     assert "warning" not in err and out.exists()

@@ -125,7 +125,7 @@ def test_validity_range_is_the_trained_speeds_loads_and_engine(points, model):
 def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, capsys):
     d = points
     capsys.readouterr()
-    assert main(["evaluate", str(model), str(d / "inside_p.mcap"), str(d / "t1_p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(model), str(d / "inside_p.mcap"), str(d / "t1_p.mcap")]) == 0
     cap = capsys.readouterr()
     assert "warning" not in cap.err
     bundle = load_bundle(model)
@@ -152,7 +152,7 @@ def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, cap
 def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, model, capsys):
     d = points
     capsys.readouterr()
-    assert main(["predict", str(model), str(d / "fast_p.mcap"), str(d / "inside_p.mcap"), "-o", str(d / "pred")]) == 0
+    assert main(["predict", "--model", str(model), str(d / "fast_p.mcap"), str(d / "inside_p.mcap"), "-o", str(d / "pred")]) == 0
     err = capsys.readouterr().err
     assert "warning: fast_p.mcap" in err and "outside the trained speed range" in err
     assert "inside_p.mcap" not in err
@@ -169,7 +169,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     assert inside.blocks("/events") == [] and inside.metadata["prediction"]["outside_validity_cycles"] == 0
 
     # evaluate and view warn too; a load outside the trained loads flags the recording
-    assert main(["evaluate", str(model), str(d / "fast_p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(model), str(d / "fast_p.mcap")]) == 0
     n = len(fast)
     err = capsys.readouterr().err
     assert re.search(rf"{n} of {n} cycles .* outside the trained speed range (99\d|10\d\d)-15\d\d rpm", err)
@@ -177,7 +177,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     assert "warning: fast_p.mcap" in capsys.readouterr().err
     # at twice the trained load this small network's reconstruction is no pressure on any cycle
     # (-66..53 bar): predict warns why and refuses to write a file of impossible figures
-    assert main(["predict", str(model), str(d / "heavy_p.mcap"), "-o", str(d / "heavy_pred.mcap")]) == 2
+    assert main(["predict", "--model", str(model), str(d / "heavy_p.mcap"), "-o", str(d / "heavy_pred.mcap")]) == 2
     err = capsys.readouterr().err
     assert "load 40 Nm lies outside the trained load range 10-20 Nm" in err
     assert "is no possible pressure" in err and not (d / "heavy_pred.mcap").exists()
@@ -205,7 +205,7 @@ def test_one_recording_is_todays_protocol_and_old_models_still_load(points, caps
     del doc["provenance"]["validity"]
     stem.with_suffix(".json").write_text(json.dumps(doc))
     capsys.readouterr()
-    assert main(["predict", str(stem.with_suffix(".json")), str(d / "fast_p.mcap"), "-o", str(d / "old.mcap")]) == 0
+    assert main(["predict", "--model", str(stem.with_suffix(".json")), str(d / "fast_p.mcap"), "-o", str(d / "old.mcap")]) == 0
     assert "warning" not in capsys.readouterr().err and open_recording(d / "old.mcap").blocks("/events") == []
 
 
@@ -223,7 +223,7 @@ def test_bad_multi_arguments_are_named(points, capsys):
     assert main(["train", str(d / "t0_p.mcap"), str(d / "t0_p.mcap"), "-o", str(d / "x"), "-q"]) == 2
     assert "given twice" in capsys.readouterr().err
     (d / "pred_file").write_text("x")
-    assert main(["predict", str(d / "m.json"), str(d / "t0_p.mcap"), str(d / "t1_p.mcap"),
+    assert main(["predict", "--model", str(d / "m.json"), str(d / "t0_p.mcap"), str(d / "t1_p.mcap"),
                  "-o", str(d / "pred_file")]) == 2
     assert "-o must be a folder" in capsys.readouterr().err
 
@@ -258,7 +258,7 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
     capsys.readouterr()
     files = [str(tmp_path / f"{n}_p.mcap") for n in TRAINED]
     assert main(["train", *files, "-o", str(tmp_path / "m"), *TRAIN_OPTS]) == 0
-    assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "inside_p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(tmp_path / "m.json"), str(tmp_path / "inside_p.mcap")]) == 0
     cap = capsys.readouterr()
     assert "no engine description" not in cap.err and "warning" not in cap.err
     cs = load_cycles(tmp_path / "inside_p.mcap")
@@ -281,7 +281,7 @@ def test_train_and_evaluate_imported_tdms_recordings_with_an_engine(points, tmp_
                  "-o", str(tmp_path / "bare.mcap"), "-q"]) == 0
     assert main(["process", str(tmp_path / "bare.mcap"), "-o", str(tmp_path / "bare_p.mcap"), "-q"]) == 0
     capsys.readouterr()
-    assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "bare_p.mcap")]) == 0
+    assert main(["evaluate", "--model", str(tmp_path / "m.json"), str(tmp_path / "bare_p.mcap")]) == 0
     rpm = float(speed_over_angle_rpm(load_cycles(tmp_path / "bare_p.mcap").omega_rad_s.ravel()))
     assert abs(rpm - 1200) < 12
     assert f"m.json on bare_p.mcap ({rpm:.0f} rpm measured, ? Nm)" in capsys.readouterr().out
@@ -303,8 +303,8 @@ def test_a_damaged_validity_range_is_a_named_error(points, model, tmp_path, caps
     (tmp_path / "m.json").write_text(json.dumps(doc))
     d = points
     capsys.readouterr()
-    for argv in (["predict", str(tmp_path / "m.json"), str(d / "fast_p.mcap"), "-o", str(tmp_path / "p.mcap")],
-                 ["evaluate", str(tmp_path / "m.json"), str(d / "fast_p.mcap")]):
+    for argv in (["predict", "--model", str(tmp_path / "m.json"), str(d / "fast_p.mcap"), "-o", str(tmp_path / "p.mcap")],
+                 ["evaluate", "--model", str(tmp_path / "m.json"), str(d / "fast_p.mcap")]):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "provenance 'validity' is not what `crankpress train` writes" in err and "Traceback" not in err
