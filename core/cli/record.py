@@ -46,30 +46,42 @@ def _file_sources() -> dict[str, type[Source]]:
 
 
 def _add_source_options(parser: argparse.ArgumentParser, classes: Iterable[type[Source]],
-                        title: Callable[[type[Source]], str]) -> None:
+                        title: Callable[[type[Source]], str], shared: tuple[str, Callable[[type[Source]], str]]
+                        | None = None) -> None:
     """The declared options of every source class, one argument group per source.
 
-    An option several sources declare alike (the CAN layout, ``--duration``) is added
-    once, in the group of the first; later groups name it. An option argparse refuses
-    (a plug-in source reusing a command's own flag) is left out with a warning.
+    An option several sources declare alike (``--map``, the CAN layout, ``--duration``) is
+    added once: with ``shared`` (a title and a label of a source), to a group of that title,
+    its help naming the sources that take it; without, to the group of the first source. The
+    groups of the other sources name it ("also takes"). An option argparse refuses (a plug-in
+    source reusing a command's own flag) is left out with a warning.
     """
     from ..acquire.sources import SourceWarning
 
+    classes = list(classes)
+    takers: dict[str, list[type[Source]]] = {}
+    for cls in classes:
+        for o in cls.options:
+            takers.setdefault(o.flag, []).append(cls)
+    several = {flag for flag, owners in takers.items() if len(owners) > 1}
+    common = parser.add_argument_group(shared[0]) if shared is not None and several else None
     seen: set[str] = set()
     for cls in classes:
-        shared = [o.flag for o in cls.options if o.flag in seen]
-        group = parser.add_argument_group(title(cls), f"also takes {', '.join(shared)}" if shared else None)
+        also = [o.flag for o in cls.options if o.flag in (several if common is not None else seen)]
+        group = parser.add_argument_group(title(cls), f"also takes {', '.join(also)}" if also else None)
         for o in cls.options:
             if o.flag in seen:
                 continue
             kwargs: dict[str, Any] = {"dest": o.keyword, "help": o.help.replace("%", "%%")}
+            if common is not None and shared is not None and o.flag in several:
+                kwargs["help"] += f"; for {', '.join(shared[1](c) for c in takers[o.flag])}"
             if o.type is bool:
                 kwargs["action"] = "store_true"
             else:
                 kwargs.update(type=option_type(o.type), default=o.default,
                               metavar=o.flag.lstrip("-").replace("-", "_").upper())
             try:
-                action = group.add_argument(o.flag, **kwargs)
+                action = (common if common is not None and o.flag in several else group).add_argument(o.flag, **kwargs)
                 if o.type is Path:  # a file the source reads: checked up front, in the command's input set
                     action.expects = f"a {o.flag.lstrip('-')} file"  # type: ignore[attr-defined]  # as add_input
             except argparse.ArgumentError as exc:
@@ -368,7 +380,8 @@ def add_import(sub: argparse._SubParsersAction) -> None:
                    help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
     g.add_argument("--load", type=FINITE_FLOAT, default=None, action=_NotedStore,
                    help="engine load (brake torque) of the recording, N m (overrides [operating_point] load_nm)")
-    _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
+    _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}",
+                        ("options of several formats", lambda cls: cls.name))
 
 
 def _import_source(args: argparse.Namespace) -> Source:
