@@ -70,18 +70,26 @@ def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> st
 
     from ..process.tdc import rejection_groups
 
+    from ..wording import MAX_LINE_CHARS, fit
+
     cyls = sorted(res.thermodynamic.per_cylinder)
     speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
     lines = [f"TDC offset from {source} ({speed}mode {res.mode or 'unknown'}; processed in the index frame, "
              f"TDCs sought around tdc_offset_deg = {res.expected_offset_deg:g}):",
-             f"  {'method':<38} {'offset deg':>10} {'std':>6} {'n':>4}  " + "  ".join(f"cyl {c:<3}" for c in cyls)]
-    rows = ((res.thermodynamic, "thermodynamic loss angle"),
-            (res.symmetry, "curve symmetry, heat-loss corrected"),
-            (res.symmetry_raw, "curve symmetry, raw (biased by losses)"))
-    for m, label in rows:
-        per = "  ".join(f"{_fmt(float(np.mean(m.per_cylinder[c]))) if len(m.per_cylinder[c]) else '    -':>7}"
-                        for c in cyls)
-        lines.append(f"  {label:<38} {_fmt(m.mean_deg):>10} {m.std_deg:6.3f} {m.n:>4}  {per}")
+             f"  {'method':<38} {'offset deg':>10} {'std':>6} {'n':>4}"]
+    rows = ((res.thermodynamic, "thermodynamic loss angle", "loss angle"),
+            (res.symmetry, "curve symmetry, heat-loss corrected", "symmetry"),
+            (res.symmetry_raw, "curve symmetry, raw (biased by losses)", "symmetry raw"))
+    for m, label, _ in rows:
+        lines.append(f"  {label:<38} {_fmt(m.mean_deg):>10} {m.std_deg:6.3f} {m.n:>4}")
+    per_line = (MAX_LINE_CHARS - 16) // 9  # cylinder columns of 9 characters beside a 16-character label
+    for first in range(0, len(cyls), per_line):  # the per-cylinder means, as many cylinders as fit a line
+        part = cyls[first:first + per_line]
+        lines.append((f"  {'per cylinder':<14}" + "".join(f"  cyl {c:<3}" for c in part)).rstrip())
+        for m, _, short in rows:
+            lines.append(f"  {short:<14}" + "".join(
+                f"  {_fmt(float(np.mean(m.per_cylinder[c]))) if len(m.per_cylinder[c]) else '    -':>7}"
+                for c in part))
     la = res.loss_angle
     lines.append(f"  loss angle fitted from the traces: {la.mean_deg:+.3f} deg (std {la.std_deg:.3f}; "
                  "peak pressure before TDC)")
@@ -94,7 +102,7 @@ def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> st
         lines.append(f"warning: {w}")
     lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
                  f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
-    return "\n".join(lines)
+    return "\n".join(fit(line) for line in lines)
 
 
 def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
@@ -120,7 +128,9 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
     lines += [f"warning: {w}" for w in res.warnings]
     lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
                  f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
-    return "\n".join(lines)
+    from ..wording import fit
+
+    return "\n".join(fit(line) for line in lines)
 
 
 def run_tdc(args: argparse.Namespace) -> int:

@@ -332,9 +332,13 @@ def run_view(args: argparse.Namespace) -> int:
     if summary.viewer_errors:
         print(f"error: nothing was shown: {summary.viewer_errors[0]}", file=sys.stderr)
         return 2
+    from ..wording import fit, plural
+
     where = {"save": f"wrote {spec.target} (open it with `rerun {spec.target}`)",
-             "none": "logged nowhere (--viewer none)"}.get(spec.mode, f"sent to the viewer ({spec.mode})")
-    print(f"{args.file}: {summary.blocks} blocks from {len(summary.topics)} topics {where}")
+             "none": f"{args.file}: logged nowhere (--viewer none)"}.get(
+        spec.mode, f"{args.file}: sent to the viewer ({spec.mode})")
+    print(fit(where))
+    print(fit(f"  {plural(summary.blocks, 'block')} from {plural(len(summary.topics), 'topic')} of {args.file}"))
     return 0
 
 
