@@ -42,6 +42,7 @@ from scipy.optimize import minimize_scalar
 
 from ..conventions import CYCLE_DEG
 from ..engine import EngineGeometry
+from ..wording import plural
 from .metrics import nanmean
 
 if TYPE_CHECKING:
@@ -558,7 +559,7 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
                             expected_offset_deg=expected_offset_deg, cylinders=getattr(config, "cylinders", None))
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if skipped:
-        res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
+        res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
     if res.mode is not None and res.mode != "motored":
         res.warnings.append(f"the recording's test_point.mode is {res.mode!r}, not 'motored'")
     fired = sum(r.startswith("fired") for _, _, r in res.rejected)
@@ -810,7 +811,7 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         res.warnings.append(f"the recording's test_point.mode is {res.mode!r}, but {res.n_motored} of "
                             f"{res.n_classified} cylinder-cycles are motored by their pressure; the pressure decides")
     if skipped:
-        res.warnings.append(f"{len(skipped)} revolutions excluded by processing, e.g. {skipped[0]}")
+        res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
     return res
 
 

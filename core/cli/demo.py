@@ -153,8 +153,10 @@ def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
         print(f"  reusing {out}")
         return out
     s = process_recording(raw, out, calibration=cal, progress=not quiet)
+    from ..wording import plural
+
     print(f"  processed {raw.name}: {s.counts.get('MergedPressure', 0)} cycles, "
-          f"{len(s.excluded_revolutions)} revolutions excluded, {s.data_s / s.wall_s:.0f}x real time")
+          f"{plural(len(s.excluded_revolutions), 'revolution')} excluded, {s.data_s / s.wall_s:.0f}x real time")
     return out
 
 

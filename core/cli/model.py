@@ -559,6 +559,8 @@ def run_predict(args: argparse.Namespace) -> int:
     from ..model.workflow import load_bundle
 
     note_unchecked(load_bundle(args.model), args.model)
+    from ..wording import fit, plural
+
     for f, out in zip(args.files, outs, strict=True):
         meta = load_cycles(f).metadata
         desc, note = resolve_for(meta, engine_override(args, meta))
@@ -566,8 +568,8 @@ def run_predict(args: argparse.Namespace) -> int:
                                  warn=_flagged_warning(f))
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
                                                  (done.implausible, "implausible, written as NaN")) if k]
-        print(f"wrote {out}: reconstructed pressure of {done.cycles} cycles"
-              + (f" ({'; '.join(flagged)})" if flagged else ""))
+        print(fit(f"wrote {out}: reconstructed pressure of {plural(done.cycles, 'cycle')}"
+                  + (f" ({'; '.join(flagged)})" if flagged else "")))
     viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:
         from ..model.predict import reconstruction_arrays

@@ -273,28 +273,31 @@ def run_recover(args: argparse.Namespace) -> int:
     else:
         state = "was already complete" if report.was_complete else "was cut off or damaged"
     print(f"{args.file} {state}; wrote {args.output}" + (" (the first recording)" if several else ""))
+    from ..wording import fit, plural
+
     kept = len(report.chunks) - len(report.dropped_chunks)
-    chunks = (f"{report.recordings[0].chunks} chunks; {kept} of {len(report.chunks)} chunks in the file intact"
-              if report.not_one_recording else f"{kept} of {len(report.chunks)} chunks")
-    print(f"  kept {report.messages} messages ({chunks}) up to log time "
-          f"{report.last_time_ns / 1e9:.3f} s, {report.metadata} metadata records, "
-          f"{report.attachments} attachments")
+    chunks = (f"{plural(report.recordings[0].chunks, 'chunk')}; {kept} of {plural(len(report.chunks), 'chunk')} "
+              "in the file intact" if report.not_one_recording else f"{kept} of {plural(len(report.chunks), 'chunk')}")
+    print(fit(f"  kept {plural(report.messages, 'message')} ({chunks}) up to log time "
+              f"{report.last_time_ns / 1e9:.3f} s, {plural(report.metadata, 'metadata record')}, "
+              f"{plural(report.attachments, 'attachment')}"))
     for c in report.dropped_chunks:
         print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
     for d in report.damage:
         print(f"  damaged {d}")
     if report.orphan_messages:
-        print(f"  dropped {report.orphan_messages} messages whose channel definition was lost")
+        print(f"  dropped {plural(report.orphan_messages, 'message')} whose channel definition was lost")
     for f in report.findings:
         print(f"  found at {f}")
     if report.repeated_messages:
-        print(f"  left out {report.repeated_messages} repeated messages (each message is kept once)")
+        print(f"  left out {plural(report.repeated_messages, 'repeated message')} (each message is kept once)")
     for r in report.recordings[1:]:
         where = f"wrote {r.output}" if r.output is not None else (
             "not written: its description (the 'crankpress' metadata record) is not there"
             if args.split else "not written")
-        print(f"  recording {r.number} from byte {r.start}: {r.messages} messages, {r.metadata} metadata records, "
-              f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}")
+        print(fit(f"  recording {r.number} from byte {r.start}: {plural(r.messages, 'message')}, "
+                  f"{plural(r.metadata, 'metadata record')}, "
+                  f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}"))
     if not report.not_one_recording:
         return 0
     if not args.split:

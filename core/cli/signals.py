@@ -154,6 +154,13 @@ def say_interrupted(out: Path, summary: RecordSummary, stopped: str | None) -> i
     ended early by Ctrl-C, SIGTERM or SIGHUP (all alike: 128 + SIGINT)."""
     if stopped is None:
         return 0
-    print(f"interrupted by {stopped}: kept {out}, complete with the {summary.duration_s:.2f} s recorded "
+    from ..recording.info import read_info
+    from ..wording import seconds
+
+    try:  # the kept file's one duration (the recording's summary as a fallback: it is only said)
+        duration = read_info(out).duration_s
+    except (OSError, ValueError):
+        duration = summary.duration_s
+    print(f"interrupted by {stopped}: kept {out}, complete with the {seconds(duration or 0.0)} recorded "
           "(marked interrupted in its metadata and /events)", file=sys.stderr)
     return 130

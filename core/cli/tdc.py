@@ -69,7 +69,6 @@ def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> st
     import numpy as np
 
     from ..process.tdc import rejection_groups
-
     from ..wording import MAX_LINE_CHARS, fit
 
     cyls = sorted(res.thermodynamic.per_cylinder)

@@ -207,10 +207,12 @@ class ScanResult:
             files = (f"{len(self.parts)} MCAP files one after the other (further ones start at byte(s) "
                      f"{', '.join(str(p.start) for p in self.parts[1:])}); ")
             kept = [c for c in kept if self.part_at(c.offset) == 0]
-        return (f"{self.path}: {files}damaged: {len(self.damage)} byte range(s), {lost} B, "
-                f"{len(self.dropped_chunks)} of {len(self.chunks)} chunks unreadable; "
-                f"`crankpress recover` would keep {len(kept)} chunks, "
-                f"{sum(c.messages for c in kept)} messages" + (" of the first" if files else ""))
+        from ..wording import plural
+
+        return (f"{self.path}: {files}damaged: {plural(len(self.damage), 'byte range')}, {lost} B, "
+                f"{len(self.dropped_chunks)} of {plural(len(self.chunks), 'chunk')} unreadable; "
+                f"`crankpress recover` would keep {plural(len(kept), 'chunk')}, "
+                f"{plural(sum(c.messages for c in kept), 'message')}" + (" of the first" if files else ""))
 
 
 def _parse(data: bytes, opcode: int, length: int) -> McapRecord:

@@ -51,8 +51,8 @@ VIEWER_ONTO = {
     "record --process onto its --encoder": (["record", "--cycles", "3", "--process", "--encoder", "{d}/enc.json",
                                              "-o", "{d}/r.mcap", "-q", "--viewer", "save", "{d}/enc.json"],
                                             "enc.json", "r.mcap"),
-    "predict onto the model's weights": (["predict", "--model", "{d}/m.json", "{d}/p.mcap", "-o", "{d}/x.mcap", "--viewer",
-                                          "save", "{d}/m.npz"], "m.npz", "x.mcap"),
+    "predict onto the model's weights": (["predict", "--model", "{d}/m.json", "{d}/p.mcap", "-o", "{d}/x.mcap",
+                                          "--viewer", "save", "{d}/m.npz"], "m.npz", "x.mcap"),
     "train onto its input": (["train", "{d}/p.mcap", "-o", "{d}/t", *TRAIN, "--viewer", "save", "{d}/p.mcap"],
                              "p.mcap", "t.json"),
 }
@@ -124,7 +124,8 @@ def test_view_o_needs_overwrite_for_an_existing_file(files, capsys, tmp_path):
 
 def test_predict_never_writes_over_the_models_weights(files, capsys):
     before = sha(files / "m.npz")
-    rc, err = run(["predict", "--model", files / "m.json", files / "p.mcap", "-o", files / "m.npz", "--overwrite"], capsys)
+    rc, err = run(["predict", "--model", files / "m.json", files / "p.mcap", "-o", files / "m.npz", "--overwrite"],
+                  capsys)
     assert rc == 2, err
     assert f"output {files / 'm.npz'} is the input" in err, err
     assert sha(files / "m.npz") == before
@@ -139,7 +140,8 @@ def test_predict_weights_named_in_the_json_are_protected(files, capsys, tmp_path
     shutil.copy(files / "m.npz", tmp_path / "w.npz")
     (tmp_path / "n.json").write_text(json.dumps({**doc, "weights_file": "w.npz"}))
     before = sha(tmp_path / "w.npz")
-    rc, err = run(["predict", "--model", tmp_path / "n.json", files / "p.mcap", "-o", tmp_path / "w.npz", "--overwrite"], capsys)
+    rc, err = run(["predict", "--model", tmp_path / "n.json", files / "p.mcap", "-o", tmp_path / "w.npz",
+                   "--overwrite"], capsys)
     assert rc == 2 and f"output {tmp_path / 'w.npz'} is the input" in err, err
     assert sha(tmp_path / "w.npz") == before and not list(tmp_path.glob("*.partial"))
 
@@ -148,8 +150,8 @@ def test_multi_file_predict_never_writes_one_prediction_over_the_next_input(file
     shutil.copy(files / "p.mcap", tmp_path / "p.mcap")
     shutil.copy(files / "p.mcap", tmp_path / "p_pred.mcap")  # the first input's prediction would land here
     before = sha(tmp_path / "p_pred.mcap")
-    rc, err = run(["predict", "--model", files / "m.json", tmp_path / "p.mcap", tmp_path / "p_pred.mcap", "-o", tmp_path,
-                   "--overwrite"], capsys)
+    rc, err = run(["predict", "--model", files / "m.json", tmp_path / "p.mcap", tmp_path / "p_pred.mcap",
+                   "-o", tmp_path, "--overwrite"], capsys)
     assert rc == 2 and f"output {tmp_path / 'p_pred.mcap'} is the input" in err, err
     assert sha(tmp_path / "p_pred.mcap") == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.mcap", "p_pred.mcap"]  # checked before the first

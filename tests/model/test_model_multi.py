@@ -152,7 +152,8 @@ def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, cap
 def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, model, capsys):
     d = points
     capsys.readouterr()
-    assert main(["predict", "--model", str(model), str(d / "fast_p.mcap"), str(d / "inside_p.mcap"), "-o", str(d / "pred")]) == 0
+    assert main(["predict", "--model", str(model), str(d / "fast_p.mcap"), str(d / "inside_p.mcap"),
+                 "-o", str(d / "pred")]) == 0
     err = capsys.readouterr().err
     assert "warning: fast_p.mcap" in err and "outside the trained speed range" in err
     assert "inside_p.mcap" not in err
@@ -205,7 +206,8 @@ def test_one_recording_is_todays_protocol_and_old_models_still_load(points, caps
     del doc["provenance"]["validity"]
     stem.with_suffix(".json").write_text(json.dumps(doc))
     capsys.readouterr()
-    assert main(["predict", "--model", str(stem.with_suffix(".json")), str(d / "fast_p.mcap"), "-o", str(d / "old.mcap")]) == 0
+    assert main(["predict", "--model", str(stem.with_suffix(".json")), str(d / "fast_p.mcap"),
+                 "-o", str(d / "old.mcap")]) == 0
     assert "warning" not in capsys.readouterr().err and open_recording(d / "old.mcap").blocks("/events") == []
 
 
@@ -303,7 +305,8 @@ def test_a_damaged_validity_range_is_a_named_error(points, model, tmp_path, caps
     (tmp_path / "m.json").write_text(json.dumps(doc))
     d = points
     capsys.readouterr()
-    for argv in (["predict", "--model", str(tmp_path / "m.json"), str(d / "fast_p.mcap"), "-o", str(tmp_path / "p.mcap")],
+    for argv in (["predict", "--model", str(tmp_path / "m.json"), str(d / "fast_p.mcap"),
+                  "-o", str(tmp_path / "p.mcap")],
                  ["evaluate", "--model", str(tmp_path / "m.json"), str(d / "fast_p.mcap")]):
         assert main(argv) == 2
         err = capsys.readouterr().err
