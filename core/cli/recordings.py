@@ -53,8 +53,11 @@ def _fmt_section(value: Any, indent: str = "    ") -> list[str]:
                 lines.append(f"{indent}{key}:")
                 lines += _fmt_section(item, indent + "  ")
             else:
-                text = json.dumps(_short(item))
-                lines.append(f"{indent}{key}: {text if len(text) < 90 else text[:87] + '...'}")
+                from ..wording import MAX_LINE_CHARS
+
+                head, text = f"{indent}{key}: ", json.dumps(_short(item))
+                room = max(MAX_LINE_CHARS - len(head), 20)
+                lines.append(head + (text if len(text) <= room else text[:room - 3] + "..."))
     else:
         lines.append(f"{indent}{json.dumps(value)}")
     return lines
