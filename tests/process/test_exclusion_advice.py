@@ -18,7 +18,7 @@ def test_the_advice_names_what_applies_to_the_source(tmp_path, kind, says, never
                                              "expected ratio (an extra edge: noise or a double edge; or a displaced "
                                              "edge)"])
     text = format_summary(s)
-    assert "1 revolutions excluded, e.g. revolution 3" in text
+    assert "1 revolution excluded, e.g. revolution 3" in text
     assert all(w in text for w in says), text
     assert not any(w in text for w in never), text
 

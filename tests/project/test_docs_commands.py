@@ -100,7 +100,7 @@ def test_importing_walkthrough_runs(tmp_path):
             assert kept and int(kept.group(1)) >= 1, out.stdout
         if cmd.startswith("crankpress process recordings/logic.mcap"):  # the edge list's cam fixed the phase
             assert "cycle phase from the cam: its edge at 100.0 deg" in out.stdout, out.stdout
-            assert "revolutions excluded" not in out.stdout, out.stdout
+            assert " excluded, e.g. revolution" not in out.stdout, out.stdout
     found = tomllib.loads((tmp_path / "recordings" / "bed3_engine_tdc.toml").read_text())["engine"]["tdc_offset_deg"]
     assert abs(found - BED3_INDEX_DEG) < 0.1, found
     fired = tomllib.loads((tmp_path / "recordings" / "bed3_engine_fired.toml").read_text())["engine"]["tdc_offset_deg"]
