@@ -29,6 +29,7 @@ from crankpress.conventions import CYCLE_DEG
 from crankpress.documents import loads_toml
 from crankpress.engine import EngineGeometry
 from crankpress.plausibility import geometry_problem
+from crankpress.wording import plural
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -242,7 +243,7 @@ class EngineDescription:
         g = self.geometry
         offset = "not known" if self.tdc_offset_deg is None else f"{self.tdc_offset_deg:g} deg"
         return (f"{g.bore_m * _MM_PER_M:.1f} x {g.stroke_m * _MM_PER_M:.1f} mm, "
-                f"conrod {g.conrod_m * _MM_PER_M:.1f} mm, {g.n_cylinders} cylinders, "
+                f"conrod {g.conrod_m * _MM_PER_M:.1f} mm, {plural(g.n_cylinders, 'cylinder')}, "
                 f"CR {g.compression_ratio:g}, TDC offset {offset}")
 
     # ---- metadata ------------------------------------------------------------------------

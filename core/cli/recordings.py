@@ -79,11 +79,13 @@ def _print_damage(res: ScanResult) -> None:
         first = [c for c in res.kept_chunks if res.part_at(c.offset) == 0]
         print(fit(f"recover would keep the first file's {plural(len(first), 'intact chunk')} "
                   f"({plural(sum(c.messages for c in first), 'message')}) and, with --split, write each further "
-                  f"file to its own: crankpress recover {res.path} -o FIXED.mcap --split"))
+                  "file to its own:"))
+        print(f"  crankpress recover {res.path} -o FIXED.mcap --split")
         return
     print(fit(f"recover would keep {len(res.kept_chunks)} of {plural(len(res.chunks), 'chunk')} "
               f"({plural(res.kept_messages(), 'message')}), {plural(len(res.metadata), 'metadata record')}, "
-              f"{plural(len(res.attachments), 'attachment')}: crankpress recover {res.path} -o FIXED.mcap"))
+              f"{plural(len(res.attachments), 'attachment')}:"))
+    print(f"  crankpress recover {res.path} -o FIXED.mcap")
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -118,7 +120,7 @@ def run_info(args: argparse.Namespace) -> int:
         print(json.dumps({
             "file": str(args.file),
             "format_version": rec.format_version,
-            "duration_s": rinfo.duration_s,
+            "duration_s": _duration_s(rinfo)[0],
             "topics": {t.topic: {"message": t.message, "count": t.count} for t in topics},
             "metadata": rec.metadata,
             "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in attachments.items()},
@@ -148,7 +150,8 @@ def run_info(args: argparse.Namespace) -> int:
     if isinstance(stop, dict) and stop.get("interrupted"):
         cycles = (f", {stop['cycles']} of {plural(stop['requested_cycles'], 'cycle')}"
                   if stop.get("cycles") is not None and stop.get("requested_cycles") else "")
-        kept = rinfo.duration_s if rinfo.duration_s is not None else stop.get("duration_s")
+        kept = _duration_s(rinfo)[0]
+        kept = kept if kept is not None else stop.get("duration_s")
         print(f"INTERRUPTED by {stop.get('signal', '?')} after "
               f"{seconds(kept) if isinstance(kept, (int, float)) else '?'} of data{cycles}")
     print(duration_line(rinfo))
@@ -177,18 +180,32 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _duration_s(info: RecordingInfo) -> tuple[float | None, str]:
+    """``info``'s duration (:attr:`~crankpress.recording.info.RecordingInfo.duration_s`), and why
+    it is None when a chunk it is read from cannot be read (``info --quick`` of a damaged file)."""
+    from ..recording.reader import RecordingError
+
+    try:
+        return info.duration_s, ""
+    except RecordingError as exc:
+        return None, f"the chunk it is read from cannot be read: {exc}"
+
+
 def duration_line(info: RecordingInfo) -> str:
     """``info``'s duration (:attr:`~crankpress.recording.info.RecordingInfo.duration_s`) with what it means."""
-    from ..wording import seconds
+    from ..wording import fit, seconds
 
+    duration, problem = _duration_s(info)
+    if problem:
+        return fit(f"duration: - ({problem})")
     if info.is_processed:
         source = info.provenance.get("source_recording", "the raw recording")
-        if info.duration_s is None:
+        if duration is None:
             return f"duration: not stored (that of {source}, the raw recording it was processed from)"
-        return f"duration: {seconds(info.duration_s)} (of {source}, the raw recording it was processed from)"
-    if info.duration_s is None:
+        return f"duration: {seconds(duration)} (of {source}, the raw recording it was processed from)"
+    if duration is None:
         return "duration: - (no raw samples or edges)"
-    return f"duration: {seconds(info.duration_s)} (from the first to the last sample or edge)"
+    return f"duration: {seconds(duration)} (from the first to the last sample or edge)"
 
 
 def _cycle_figure_lines(rec: Recording) -> list[str]:
@@ -276,14 +293,14 @@ def run_recover(args: argparse.Namespace) -> int:
     else:
         state = "was already complete" if report.was_complete else "was cut off or damaged"
     print(f"{args.file} {state}; wrote {args.output}" + (" (the first recording)" if several else ""))
-    from ..wording import fit, plural
+    from ..wording import plural
 
     kept = len(report.chunks) - len(report.dropped_chunks)
     chunks = (f"{plural(report.recordings[0].chunks, 'chunk')}; {kept} of {plural(len(report.chunks), 'chunk')} "
               "in the file intact" if report.not_one_recording else f"{kept} of {plural(len(report.chunks), 'chunk')}")
-    print(fit(f"  kept {plural(report.messages, 'message')} ({chunks}) up to log time "
-              f"{report.last_time_ns / 1e9:.3f} s, {plural(report.metadata, 'metadata record')}, "
-              f"{plural(report.attachments, 'attachment')}"))
+    print(f"  kept {plural(report.messages, 'message')} ({chunks}) up to log time "
+          f"{report.last_time_ns / 1e9:.3f} s, {plural(report.metadata, 'metadata record')}, "
+          f"{plural(report.attachments, 'attachment')}")
     for c in report.dropped_chunks:
         print(f"  dropped chunk at bytes {c.offset}-{c.end}: {c.reason}")
     for d in report.damage:
@@ -298,9 +315,9 @@ def run_recover(args: argparse.Namespace) -> int:
         where = f"wrote {r.output}" if r.output is not None else (
             "not written: its description (the 'crankpress' metadata record) is not there"
             if args.split else "not written")
-        print(fit(f"  recording {r.number} from byte {r.start}: {plural(r.messages, 'message')}, "
-                  f"{plural(r.metadata, 'metadata record')}, "
-                  f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}"))
+        print(f"  recording {r.number} from byte {r.start}: {plural(r.messages, 'message')}, "
+              f"{plural(r.metadata, 'metadata record')}, "
+              f"log time {(r.first_time_ns or 0) / 1e9:.3f}-{r.last_time_ns / 1e9:.3f} s; {where}")
     if not report.not_one_recording:
         return 0
     if not args.split:

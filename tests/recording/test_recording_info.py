@@ -155,14 +155,14 @@ def test_the_tooth_beside_the_gap_of_older_files_by_the_old_rule(can_log):
 def test_info_and_process_print_the_engine_with_its_one_source(tmp_path, capsys):
     rec = _edge_list_import(tmp_path)
     assert main(["info", str(rec)]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # the lines as read, wrapped to 100 characters or not
     assert "kind: tooth_wheel (the tooth before the gap left out)" in out
     assert "engine: 79.0 x 76.5 mm, conrod 135.0 mm, 3 cylinders, CR 10, TDC offset not known (built-in defaults" in out
     (tmp_path / "e.toml").write_text("[engine]\nbore_mm = 84.0\nstroke_mm = 90.0\ncylinders = 1\n"
                                      "tdc_offset_deg = 83.0\n")
     assert main(["process", str(rec), "--engine", str(tmp_path / "e.toml"), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
-    assert ("engine: 84.0 x 90.0 mm, conrod 135.0 mm, 1 cylinders, CR 10, TDC offset 83 deg "
+    out = " ".join(capsys.readouterr().out.split())
+    assert ("engine: 84.0 x 90.0 mm, conrod 135.0 mm, 1 cylinder, CR 10, TDC offset 83 deg "
             "(engine file: --engine e.toml)") in out
     assert main(["info", str(tmp_path / "p.mcap")]) == 0
-    assert "TDC offset 83 deg (engine file: --engine e.toml)" in capsys.readouterr().out
+    assert "TDC offset 83 deg (engine file: --engine e.toml)" in " ".join(capsys.readouterr().out.split())
