@@ -67,12 +67,19 @@ def seconds(value_s: float) -> str:
     return f"{minutes} min {rest} s"
 
 
+#: Stands for a space inside a quoted command while a line is wrapped (never printed).
+_KEEP = "\x00"
+
+
 def fit(line: str) -> str:
     """``line`` wrapped at spaces into lines of at most :data:`MAX_LINE_CHARS` characters, the
-    continuation lines indented two spaces more than ``line`` (a word longer than that is left whole)."""
+    continuation lines indented two spaces more than ``line``. A command quoted in backticks
+    stays on one line (to be copied whole), as does a word longer than the line."""
     if len(line) <= MAX_LINE_CHARS:
         return line
     indent = line[:len(line) - len(line.lstrip())]
-    return "\n".join(textwrap.wrap(line.strip(), MAX_LINE_CHARS, initial_indent=indent,
-                                    subsequent_indent=indent + "  ", break_long_words=False,
-                                    break_on_hyphens=False))
+    parts = line.strip().split("`")
+    text = "`".join(p.replace(" ", _KEEP) if i % 2 else p for i, p in enumerate(parts))
+    wrapped = textwrap.wrap(text, MAX_LINE_CHARS, initial_indent=indent, subsequent_indent=indent + "  ",
+                            break_long_words=False, break_on_hyphens=False)
+    return "\n".join(wrapped).replace(_KEEP, " ")

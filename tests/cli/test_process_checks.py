@@ -51,7 +51,7 @@ def test_clipped_csv_column_flags_and_excludes_its_cycles(tmp_path, capsys):
     capsys.readouterr()
     rec, _ = _bench(tmp_path, clip_from_s=0.7, cycles=16)
     assert main(["process", str(rec), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # the summary as read, its lines wrapped to 100 characters
     ms = _metrics(tmp_path / "p.mcap")
     clipped = [m for m in ms if m.flags & B.CycleFlag.SATURATED]
     clean = [m for m in ms if not m.flags]
@@ -135,7 +135,7 @@ def test_stated_tdc_offset_against_the_fired_cycles(tmp_path, capsys):
         d.mkdir()
         rec, _ = _bench(d, offset=offset)
         assert main(["process", str(rec), "-o", str(d / "p.mcap"), "-q"]) == 0
-        out = capsys.readouterr().out
+        out = " ".join(capsys.readouterr().out.split())  # the summary as read, its lines wrapped
         hit = re.search(r"warning: the stated tdc_offset_deg = ([-+0-9.]+) deg disagrees with the fired-cycle "
                         r"estimate ([-+0-9.]+) deg .*`crankpress tdc \S+ --fired`", out)
         assert bool(hit) == warned, out

@@ -17,6 +17,7 @@ from crankpress.process.metrics import MetricsConfig
 from crankpress.process.tdc import MOTORED_MAX_ASYMMETRY, find_fired_tdc_offset, pressure_asymmetry
 from crankpress.recording.blocks import CycleFlag, CycleMetrics
 from crankpress.recording.reader import open_recording
+from crankpress.wording import plural
 
 #: Three cylinders, 999 cc, compression ratio 10.5 (not the simulator's default engine).
 OTHER = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5,
@@ -70,7 +71,7 @@ def motored(tmp_path_factory):
 def test_process_estimates_the_offset_from_fired_cycles(fired, name, capsys):
     phi = CASES[name][0]
     assert main(["process", str(fired / f"{name}.mcap"), "-o", str(fired / f"{name}_p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
     m = re.search(r"tdc_offset_deg = ([-+0-9.]+) deg \(median; spread ([0-9.]+) deg", out)
     assert m, out
     est, spread = float(m.group(1)), float(m.group(2))
@@ -86,7 +87,7 @@ def test_process_estimates_the_offset_from_fired_cycles(fired, name, capsys):
 @pytest.mark.slow
 def test_tdc_fired_writes_the_engine_description(fired, capsys):
     assert main(["tdc", str(fired / "c.mcap"), "-o", str(fired / "c.toml")]) == 0  # automatic: no motored cycle
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
     assert "estimating from the fired cycles" in out
     found = float(re.search(r"tdc_offset_deg = ([-+0-9.]+)", (fired / "c.toml").read_text()).group(1))
     assert abs(found - 20.0) < 0.5
@@ -101,7 +102,7 @@ def test_motored_cycles_without_mode_go_to_the_motored_method(motored, name, cap
     phi = MOTORED[name][0]
     path = motored / f"{name}.mcap"
     assert main(["process", str(path), "-o", str(motored / f"{name}_p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
     m = re.search(r"estimated from (\d+) motored cylinder-cycles .*tdc_offset_deg = ([-+0-9.]+) deg", out)
     assert m, out
     est = float(m.group(2))
@@ -147,7 +148,7 @@ def test_tdc_on_motored_cycles(motored, capsys):
     re-centred on the symmetry axes; `--fired` refuses them, naming why."""
     path = motored / "mc.mcap"
     assert main(["tdc", str(path), "-o", str(motored / "mc.toml")]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
     assert "searching there" in out
     found = float(re.search(r"tdc_offset_deg = ([-+0-9.]+)", (motored / "mc.toml").read_text()).group(1))
     assert abs(found - 20.0) < 0.5
@@ -165,8 +166,9 @@ def test_no_estimate_no_plain_figure(tmp_path, capsys):
     _record(tmp_path / "m.mcap", 5.0, 1500.0, 0.0, one, motored=True, cycles=3)
     assert main(["process", str(tmp_path / "m.mcap"), "-o", str(tmp_path / "m_p.mcap"), "-q"]) == 1
     shown = capsys.readouterr()
-    out = shown.out
-    assert "no usable cycle (every one of the" in shown.err and "kept for its flags" in shown.err
+    out = " ".join(shown.out.split())
+    assert re.search(r"no usable cycle \((every one of the \d+ cylinder-cycles is|the one cylinder-cycle is) flagged",
+                     shown.err) and "kept for its flags" in shown.err, shown.err
     assert "none could be estimated" in out and "TDC_UNKNOWN" in out
     assert "no unflagged cylinder-cycle: no Pmax or IMEP printed" in out
     assert not re.search(r"Pmax [-0-9.]+ bar", out) and not re.search(r"IMEP [-0-9.]+ bar", out)
@@ -174,8 +176,8 @@ def test_no_estimate_no_plain_figure(tmp_path, capsys):
               if isinstance(b, CycleMetrics)]
     assert blocks and all(b.flags & CycleFlag.TDC_UNKNOWN for b in blocks)
     assert main(["info", str(tmp_path / "m_p.mcap")]) == 0
-    out = capsys.readouterr().out
-    assert f"warning: {len(blocks)} of {len(blocks)} cylinder-cycles flagged TDC_UNKNOWN" in out
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
+    assert f"warning: {len(blocks)} of {plural(len(blocks), 'cylinder-cycle')} flagged TDC_UNKNOWN" in out
     assert "no Pmax or IMEP printed" in out and not re.search(r"Pmax [-0-9.]+ bar", out)
 
 
