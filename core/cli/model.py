@@ -568,7 +568,8 @@ def run_predict(args: argparse.Namespace) -> int:
                                  warn=_flagged_warning(f))
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
                                                  (done.implausible, "implausible, written as NaN")) if k]
-        print(fit(f"wrote {out}: reconstructed pressure of {plural(done.cycles, 'cycle')}"
+        print(f"wrote {out}")
+        print(fit(f"  reconstructed pressure of {plural(done.cycles, 'cycle')}"
                   + (f" ({'; '.join(flagged)})" if flagged else "")))
     viewer = open_job_viewer(args, outs[0].name, model=True)
     if viewer is not None:

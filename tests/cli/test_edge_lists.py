@@ -159,7 +159,7 @@ def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
     valid, total = _kept(rec)
     assert valid <= 0.05 * total
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap")]) == 1  # nothing derived
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # the summary as read, its lines wrapped to 100 characters
     assert "warning: the tooth wheel (60-2) never synchronised" in out
     assert "for an edge list, check falling (the other edge" in out and "threshold" not in out
 
