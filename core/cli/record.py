@@ -292,7 +292,8 @@ def run_record(args: argparse.Namespace) -> int:
     if live is not None:
         assert derived is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
-        print(fit(f"live processing wrote {derived.kept_path or derived.path}: {counts}"))
+        print(f"live processing wrote {derived.kept_path or derived.path}")
+        print(fit(f"  {counts}"))
     if viewer is not None:
         viewer.close()
     print(f"\nrecorded {out}")
