@@ -142,7 +142,11 @@ def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
         print(f"  reusing {path}")
         return
     s = record(source, path, progress=not quiet)
-    print(f"  recorded {path}: {s.duration_s:.1f} s of data at {s.realtime_factor:.0f}x real time")
+    from ..recording.info import read_info
+    from ..wording import seconds
+
+    print(f"  recorded {path}: {seconds(read_info(path).duration_s or 0.0)} of data "
+          f"at {s.realtime_factor:.0f}x real time")
 
 
 def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:

@@ -27,3 +27,15 @@ def test_factor_never_zero(value, expected):
 ])
 def test_seconds(value, expected):
     assert seconds(value) == expected
+
+
+def test_fit_wraps_at_the_line_limit_and_keeps_quoted_commands_whole():
+    from crankpress.wording import MAX_LINE_CHARS, fit
+
+    assert fit("  short line") == "  short line"
+    words = "  warning: " + " ".join(f"word{i}" for i in range(60)) + " run `crankpress tdc some/file.mcap --fired`"
+    lines = fit(words).split("\n")
+    assert len(lines) >= 4 and all(len(line) <= MAX_LINE_CHARS for line in lines)
+    assert lines[0].startswith("  warning: word0") and all(line.startswith("    ") for line in lines[1:])
+    assert " ".join(fit(words).split()) == " ".join(words.split())  # nothing lost, nothing added
+    assert sum("`crankpress tdc some/file.mcap --fired`" in line for line in lines) == 1
