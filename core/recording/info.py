@@ -306,8 +306,9 @@ class RecordingInfo:
         raw = [t for t in self.topics if t.startswith(RAW_PREFIX)]
         if not raw:
             stored = self.provenance.get(SOURCE_DURATION_KEY, self.metadata.get(SOURCE_DURATION_KEY))
-            ok = isinstance(stored, (int, float)) and not isinstance(stored, bool) and stored >= 0
-            return float(stored) if ok else None
+            if isinstance(stored, (int, float)) and not isinstance(stored, bool) and stored >= 0:
+                return float(stored)
+            return None
         from .reader import open_recording
 
         rec = open_recording(self.path)
