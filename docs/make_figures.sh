@@ -24,7 +24,7 @@ need $R/encoder.json calibrate $R/coastdown.mcap -o $R/encoder.json
 need $R/nominal.mcap record --rpm 1000 --load 10 --cycles 200 -o $R/nominal.mcap -q
 need $R/nominal_processed.mcap process $R/nominal.mcap --encoder $R/encoder.json -o $R/nominal_processed.mcap -q
 need models/nominal_va.json train $R/nominal_processed.mcap --epochs 200 -o models/nominal_va -q
-need $R/nominal_pred.mcap predict models/nominal_va.json $R/nominal_processed.mcap -o $R/nominal_pred.mcap
+need $R/nominal_pred.mcap predict --model models/nominal_va.json $R/nominal_processed.mcap -o $R/nominal_pred.mcap
 
 mkdir -p $IMG
 plot() {

@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..wording import factor
+from ..wording import factor, seconds
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -144,7 +144,10 @@ def _record_once(source: SimTestBed, path: Path, quiet: bool) -> None:
         print(f"  reusing {path}")
         return
     s = record(source, path, progress=not quiet)
-    print(f"  recorded {path}: {s.duration_s:.1f} s of data at {factor(s.realtime_factor)} real time")
+    from ..recording.info import read_info
+
+    print(f"  recorded {path}: {seconds(read_info(path).duration_s or 0.0)} of data "
+          f"at {factor(s.realtime_factor)} real time")
 
 
 def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
@@ -155,9 +158,11 @@ def _process_once(raw: Path, cal: EncoderCalibration, quiet: bool) -> Path:
         print(f"  reusing {out}")
         return out
     s = process_recording(raw, out, calibration=cal, progress=not quiet)
+    from ..wording import plural
+
     rate = s.data_s / s.wall_s if s.wall_s > 0 else float("inf")
     print(f"  processed {raw.name}: {s.counts.get('MergedPressure', 0)} cycles, "
-          f"{len(s.excluded_revolutions)} revolutions excluded, {factor(rate)} real time")
+          f"{plural(len(s.excluded_revolutions), 'revolution')} excluded, {factor(rate)} real time")
     return out
 
 

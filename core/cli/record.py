@@ -50,30 +50,42 @@ def _file_sources() -> dict[str, type[Source]]:
 
 
 def _add_source_options(parser: argparse.ArgumentParser, classes: Iterable[type[Source]],
-                        title: Callable[[type[Source]], str]) -> None:
+                        title: Callable[[type[Source]], str], shared: tuple[str, Callable[[type[Source]], str]]
+                        | None = None) -> None:
     """The declared options of every source class, one argument group per source.
 
-    An option several sources declare alike (the CAN layout, ``--duration``) is added
-    once, in the group of the first; later groups name it. An option argparse refuses
-    (a plug-in source reusing a command's own flag) is left out with a warning.
+    An option several sources declare alike (``--map``, the CAN layout, ``--duration``) is
+    added once: with ``shared`` (a title and a label of a source), to a group of that title,
+    its help naming the sources that take it; without, to the group of the first source. The
+    groups of the other sources name it ("also takes"). An option argparse refuses (a plug-in
+    source reusing a command's own flag) is left out with a warning.
     """
     from ..acquire.sources import SourceWarning
 
+    classes = list(classes)
+    takers: dict[str, list[type[Source]]] = {}
+    for cls in classes:
+        for o in cls.options:
+            takers.setdefault(o.flag, []).append(cls)
+    several = {flag for flag, owners in takers.items() if len(owners) > 1}
+    common = parser.add_argument_group(shared[0]) if shared is not None and several else None
     seen: set[str] = set()
     for cls in classes:
-        shared = [o.flag for o in cls.options if o.flag in seen]
-        group = parser.add_argument_group(title(cls), f"also takes {', '.join(shared)}" if shared else None)
+        also = [o.flag for o in cls.options if o.flag in (several if common is not None else seen)]
+        group = parser.add_argument_group(title(cls), f"also takes {', '.join(also)}" if also else None)
         for o in cls.options:
             if o.flag in seen:
                 continue
             kwargs: dict[str, Any] = {"dest": o.keyword, "help": o.help.replace("%", "%%")}
+            if common is not None and shared is not None and o.flag in several:
+                kwargs["help"] += f"; for {', '.join(shared[1](c) for c in takers[o.flag])}"
             if o.type is bool:
                 kwargs["action"] = "store_true"
             else:
                 kwargs.update(type=option_type(o.type), default=o.default,
                               metavar=o.flag.lstrip("-").replace("-", "_").upper())
             try:
-                action = group.add_argument(o.flag, **kwargs)
+                action = (common if common is not None and o.flag in several else group).add_argument(o.flag, **kwargs)
                 if o.type is Path:  # a file the source reads: checked up front, in the command's input set
                     action.expects = f"a {o.flag.lstrip('-')} file"  # type: ignore[attr-defined]  # as add_input
             except argparse.ArgumentError as exc:
@@ -239,7 +251,9 @@ def run_record(args: argparse.Namespace) -> int:
                          "add --process, or leave it out and give it to `crankpress process` later")
     if refuses_existing(out, args.overwrite, _record_inputs(args)):
         return 2
+    from ..recording.info import SOURCE_DURATION_KEY, read_info
     from ..recording.output import declare_output
+    from ..wording import fit
     from .viewer import block_listener, check_viewer_save, open_job_viewer
 
     declare_output(out, "output")
@@ -267,6 +281,9 @@ def run_record(args: argparse.Namespace) -> int:
             assert derived is not None  # made together by _live_processing
             if stopped is None:
                 live.finish()
+                duration = read_info(out).duration_s  # the raw recording's, stored in the processed file
+                if duration is not None:
+                    derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
                 derived.close()
             else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
                 from ..acquire.capture import mark_interrupted
@@ -285,16 +302,15 @@ def run_record(args: argparse.Namespace) -> int:
     if live is not None:
         assert derived is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
-        print(f"live processing wrote {derived.kept_path or derived.path}: {counts}")
+        print(f"live processing wrote {derived.kept_path or derived.path}")
+        print(fit(f"  {counts}"))
     if viewer is not None:
         viewer.close()
-    size = out.stat().st_size
     print(f"\nrecorded {out}")
-    print(f"  {summary.duration_s:.2f} s of data, {summary.messages} messages, "
-          f"{size / 1e6:.1f} MB on disk ({summary.bytes_data / max(size, 1):.1f}x compression)")
-    print(f"  {seconds(summary.wall_s)} wall clock = {factor(summary.realtime_factor)} real time")
-    for name, count in sorted(summary.counts.items()):
-        print(f"  {name:<16} {count:>7} blocks")
+    print(data_line(out, summary.messages))
+    print(size_line(out, summary.bytes_data))
+    print(f"  {seconds(summary.wall_s)} wall clock, {factor(summary.realtime_factor)} real time")
+    _print_block_counts(summary.counts)
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
@@ -302,14 +318,43 @@ def run_record(args: argparse.Namespace) -> int:
     return say_interrupted(out, summary, stopped)
 
 
+def data_line(path: Path, messages: int) -> str:
+    """The report's line on how much data a new recording holds: its duration (the one
+    :attr:`~crankpress.recording.info.RecordingInfo.duration_s`) and its messages."""
+    from ..recording.info import read_info
+    from ..wording import plural, seconds
+
+    duration = read_info(path).duration_s
+    span = "no raw samples or edges" if duration is None else f"{seconds(duration)} of data"
+    return f"  {span} (from the first to the last sample or edge), {plural(messages, 'message')}"
+
+
+def size_line(path: Path, bytes_data: int) -> str:
+    """The report's line on a new recording's size on disk against the messages it holds."""
+    size = path.stat().st_size
+    share = f"{100 * size / bytes_data:.0f} % of" if bytes_data else "for"
+    return (f"  {size / 1e6:.2f} MB on disk: {share} the {bytes_data / 1e6:.2f} MB of messages it holds "
+            "(compressed, with its metadata)")
+
+
+def _print_block_counts(counts: dict) -> None:
+    """One line per block type written, with its count."""
+    from ..wording import plural
+
+    for name, count in sorted(counts.items()):
+        print(f"  {name:<16} {plural(count, 'block'):>14}")
+
+
 def _print_stream_counts(source: Source) -> None:
     """Frame and fault counts of a CAN tooth stream (nothing for other sources)."""
     dec = getattr(source, "decoder", None)
     if dec is None:
         return
+    from ..wording import plural
+
     c = dec.counts
-    print(f"  CAN: {c['frames']} stream frames ({c['status_frames']} status), {c['teeth']} teeth, "
-          f"{c['ignored_frames']} frames of other ids ignored")
+    print(f"  CAN: {plural(c['frames'], 'stream frame')} ({c['status_frames']} status), "
+          f"{plural(c['teeth'], 'tooth', 'teeth')}, {plural(c['ignored_frames'], 'frame')} of other ids ignored")
     faults = {k: v for k, v in c.items() if k in dec.FAULT_KINDS and v}
     if faults:
         print("  marked in /events: " + ", ".join(f"{k}={v}" for k, v in faults.items()))
@@ -348,7 +393,8 @@ def add_import(sub: argparse._SubParsersAction) -> None:
                    help="engine speed of the recording, rpm (overrides [operating_point] speed_rpm)")
     g.add_argument("--load", type=FINITE_FLOAT, default=None, action=_NotedStore,
                    help="engine load (brake torque) of the recording, N m (overrides [operating_point] load_nm)")
-    _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}")
+    _add_source_options(p, readers.values(), lambda cls: f"{' '.join(cls.suffixes)} ({cls.name}): {cls.description}",
+                        ("options of several formats", lambda cls: cls.name))
 
 
 def _import_source(args: argparse.Namespace) -> Source:
@@ -373,6 +419,7 @@ def _import_source(args: argparse.Namespace) -> Source:
 
 def run_import(args: argparse.Namespace) -> int:
     from ..recording.output import OutputKind
+    from ..wording import fit
 
     output_or_default(args, args.file, OutputKind.RECORDING)
     inputs = (args.file, *(p for p in (getattr(args, "mapping", None), args.engine) if p is not None))
@@ -390,14 +437,13 @@ def run_import(args: argparse.Namespace) -> int:
     if stopped is not None:
         print(f"interrupted by {stopped}: nothing written to {args.output} (run the import again)", file=sys.stderr)
         return 130
-    print(f"imported {args.file} -> {args.output}: {summary.messages} messages, "
-          f"{summary.duration_s:.2f} s of data")
-    for name, count in sorted(summary.counts.items()):
-        print(f"  {name:<16} {count:>7} blocks")
+    print(fit(f"imported {args.file} -> {args.output}"))
+    print(data_line(args.output, summary.messages))
+    _print_block_counts(summary.counts)
     _print_stream_counts(source)
     notes = getattr(source, "notes", None)  # what a mapped file's import decided (time column, edge lists, glitches)
     for line in notes() if callable(notes) else ():
-        print("  " + line)
+        print(fit("  " + line))
     print(f"next: crankpress info {args.output}")
     return 0
 

@@ -312,10 +312,10 @@ def add_view(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_input(p, "file", expects="a .mcap recording", help="recording (.mcap)")
-    from .model import model_files
+    from .model import add_model_option
 
-    add_input(p, "--model", expects="a model .json", names=model_files,
-              help="model file: also show its reconstruction and errors")
+    add_model_option(p, "model JSON (from `crankpress train`): also show its reconstruction and errors",
+                     required=False)
     add_output(p, "write the view to this .rrd file instead of a viewer (default: none, the viewer is opened)")
     add_overwrite(p)
     add_quiet(p)
@@ -351,9 +351,13 @@ def run_view(args: argparse.Namespace) -> int:
     if summary.viewer_errors:
         print(f"error: nothing was shown: {summary.viewer_errors[0]}", file=sys.stderr)
         return 2
+    from ..wording import fit, plural
+
     where = {"save": f"wrote {spec.target} (open it with `rerun {spec.target}`)",
-             "none": "logged nowhere (--viewer none)"}.get(spec.mode, f"sent to the viewer ({spec.mode})")
-    print(f"{args.file}: {summary.blocks} blocks from {len(summary.topics)} topics {where}")
+             "none": f"{args.file}: logged nowhere (--viewer none)"}.get(
+        spec.mode, f"{args.file}: sent to the viewer ({spec.mode})")
+    print(fit(where))
+    print(fit(f"  {plural(summary.blocks, 'block')} from {plural(len(summary.topics), 'topic')} of {args.file}"))
     return 0
 
 

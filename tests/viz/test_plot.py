@@ -44,11 +44,12 @@ def files(tmp_path_factory):
     4-cylinder engine at 1800 rpm, 15 Nm, and the encoder calibration table."""
     d = processed_run(tmp_path_factory.mktemp("plot"), cycles=22, seed=3, output="p.mcap")
     assert main(["train", str(d / "p.mcap"), "-o", str(d / "m"), *TRAIN]) == 0
-    assert main(["predict", str(d / "m.json"), str(d / "p.mcap"), "-o", str(d / "pred.mcap")]) == 0
+    assert main(["predict", "--model", str(d / "m.json"), str(d / "p.mcap"), "-o", str(d / "pred.mcap")]) == 0
     record(SimTestBed(FOUR_CYL, speed_rpm=1800, load_nm=15, cycles=22, seed=4), d / "four.mcap", progress=False)
     assert main(["process", str(d / "four.mcap"), "-o", str(d / "four_p.mcap"), "-q"]) == 0
     assert main(["train", str(d / "four_p.mcap"), "-o", str(d / "m4"), *TRAIN]) == 0
-    assert main(["predict", str(d / "m4.json"), str(d / "four_p.mcap"), "-o", str(d / "four_pred.mcap")]) == 0
+    assert main(["predict", "--model", str(d / "m4.json"), str(d / "four_p.mcap"),
+                 "-o", str(d / "four_pred.mcap")]) == 0
     return {"calibration": d / "enc.json", "raw": d / "run.mcap", "processed": d / "p.mcap",
             "predicted": d / "pred.mcap", "raw4": d / "four.mcap", "processed4": d / "four_p.mcap",
             "predicted4": d / "four_pred.mcap"}

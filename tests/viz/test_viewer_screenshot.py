@@ -159,7 +159,7 @@ def test_processed_file_with_model_opens_on_traces(display, processed, tmp_path)
 
 def test_predicted_file_opens_on_traces(display, processed, tmp_path):
     pred = tmp_path / "pred.mcap"
-    assert main(["predict", str(processed / "m.json"), str(processed / "p.mcap"), "-o", str(pred)]) == 0
+    assert main(["predict", "--model", str(processed / "m.json"), str(processed / "p.mcap"), "-o", str(pred)]) == 0
     rrd = tmp_path / "pred.rrd"
     assert main(["view", str(pred), "-o", str(rrd)]) == 0
     image = screenshot(display, rrd, tmp_path / "pred.png")
