@@ -135,7 +135,7 @@ def choose_what(kind: str, what: str | None, path: Path, raw_kind: str | None = 
         return whats[0]
     if what not in whats:
         can = ", ".join(f"--what {w}" for w in whats)
-        raise ValueError(f"--what {what}: {path} is a {kind} {_noun(kind)}, which gives {can}")
+        raise ValueError(f"--what {what}: {path} is a {kind} {_noun(kind)}, which gives {can}; use one of them")
     return what
 
 

@@ -332,7 +332,8 @@ def run_view(args: argparse.Namespace) -> int:
 
     if args.output is not None:
         if args.output.suffix != ".rrd":
-            raise ValueError(f"-o must name a .rrd file, got {args.output}")
+            raise ValueError(f"-o must name a .rrd file, got {args.output}; give -o NAME.rrd, or leave -o out to "
+                             "open the viewer")
         from ..recording.output import OutputKind, check_output
 
         check_output(args.output, inputs=(args.file, args.model), overwrite=args.overwrite, what=OutputKind.RERUN)

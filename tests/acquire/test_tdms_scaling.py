@@ -98,8 +98,8 @@ def test_linear_scale_is_folded_into_the_codes_and_processes_identically(sim, tm
     assert "DAQmx NI_Scale[0] Linear" in imp.metadata["sensors"]["adc"]["p_cyl1"]["scaling"]
     capsys.readouterr()
     assert main(["info", str(out)]) == 0
-    shown = capsys.readouterr().out
-    assert ("p_cyl2   int16 codes, value = (x * 0.00122070312 + 0) * 15 + 0 bar; scaling: DAQmx NI_Scale[0] Linear "
+    shown = " ".join(capsys.readouterr().out.split())  # info wraps a long line
+    assert ("p_cyl2 int16 codes, value = (x * 0.00122070312 + 0) * 15 + 0 bar; scaling: DAQmx NI_Scale[0] Linear "
             "(slope 0.00122070312, intercept 0); volts -> unit from the mapping") in shown
     # the pressure channels carry exactly the original scaling: processing gives the original's figures
     tdms2, _, _ = _write(tmp_path / "run2.tdms", rec, {c.name: linear(c.volts_per_code, c.volts_offset)

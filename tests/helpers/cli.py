@@ -20,10 +20,10 @@ IMPERATIVES = (
     "shorten", "split", "start", "state", "switch", "train", "try", "turn", "use", "wait", "write",
 )
 
-#: Where a fix may start: after a clause of the problem (``;`` ``:`` ``,`` ``(`` a dash or a full
-#: stop), optionally joined by "or", "then", "and", "else" or "please", or after "to fix it,".
+#: Where a fix may start: after a clause of the problem (``;`` ``:`` ``,`` ``(`` a dash, a full
+#: stop or a question mark), optionally joined by "or", "then", "and", "else" or "please", or after "to fix it,".
 _FIX = re.compile(
-    r"(?:[;:,(.]|\s[-\u2013\u2014])\s*(?:(?:or|then|and|else|please|instead|otherwise),?\s+)*"
+    r"(?:[;:,(.?]|\s[-\u2013\u2014])\s*(?:(?:or|then|and|else|please|instead|otherwise),?\s+)*"
     r"(?:to fix (?:it|this),\s+)?(?:" + "|".join(re.escape(v) for v in IMPERATIVES) + r")\b",
     re.IGNORECASE)
 
@@ -48,13 +48,13 @@ def says_what_to_do(message: str) -> bool:
     it describes: after the problem (a first clause, never at the very start), a clause begins
     with an imperative of :data:`IMPERATIVES` ("...; record more cycles", "..., or pass
     --overwrite", "... (use --gap 0)"), and that fix is in the message's last sentence (split at
-    "; " and ". "), so that a message does not end on a further problem. argparse's own usage
+    "; ", ". " and "? "), so that a message does not end on a further problem. argparse's own usage
     errors (:data:`ARGPARSE_OWN`) count: the usage line above them shows the accepted form; so
     does an option's value refused with what it must be (:data:`OPTION_VALUE`)."""
     text = " ".join(message.split())
     if ARGPARSE_OWN.match(text) or OPTION_VALUE.match(text):
         return True
-    sentences = re.split(r";\s+|\.\s+(?=[a-z(])", text)
+    sentences = re.split(r";\s+|\.\s+(?=[a-z(])|\?\s+", text)
     last_start = len(text) - len(sentences[-1])
     return any(m.start() > 0 and m.end() > last_start for m in _FIX.finditer(text))
 
