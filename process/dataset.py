@@ -168,8 +168,8 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
     if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
         raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
                                 "kinematics (crank speed and acceleration, what a model reconstructs pressure "
-                                "from); its per-cycle figures are in /derived/cycles (crankpress process); use a recording "
-                                "of the crank's encoder or tooth wheel, processed")
+                                "from); its per-cycle figures are in /derived/cycles (crankpress process); "
+                                "use a recording of the crank's encoder or tooth wheel, processed")
     first = next(iter(merged.values()))
     step, n = first.step_deg, first.pressure_bar.shape[0]
     n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
