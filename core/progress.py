@@ -85,8 +85,11 @@ def track_data(blocks: Iterable[T], progress: Any, every_s: float = 0.1) -> Iter
 def starting(line: str, compiles: bool = True) -> None:
     """Print ``line`` at once (flushed, on stdout): what the command is about to do, before the
     imports and the first kernels that make its start slow; with ``compiles`` (a command that
-    runs numba kernels), arm :func:`announce_compiling`."""
-    print(line, flush=True)
+    runs numba kernels), arm :func:`announce_compiling`. A long line is wrapped
+    (:func:`crankpress.wording.fit`)."""
+    from .wording import fit
+
+    print(fit(line), flush=True)
     if compiles:
         announce_compiling()
 

@@ -341,14 +341,14 @@ def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], co
     ``validation`` (:func:`~crankpress.model.workflow.validation_of`) each table has its column
     and marks the best row on the validation cycles."""
     from ..model.evaluate import format_table
-    from ..wording import plural
+    from ..wording import fit, plural
 
     for i, (f, cs, n, summ) in enumerate(zip(files, sets, counts, per_point, strict=True)):
         label = which if isinstance(which, str) else which[i]
         outside = f", {flagged[i]} of them outside the model's validity range (see the warning)" \
             if flagged is not None and flagged[i] else ""
         scored = f"all {plural(n, 'cycle')}" if label == "all" else plural(n, f"{label} cycle")
-        print(f"{head}{Path(f).name} ({test_point_text(cs)}): {scored}{outside}")
+        print(fit(f"{head}{Path(f).name} ({test_point_text(cs)}): {scored}{outside}"))
         print(format_table(summ, fmt, validation=validation))
     if len(files) > 1:
         if pooled is None:
@@ -386,8 +386,10 @@ def warn_outside(bundle: Bundle, cs: CycleSet, name: str, *, file: TextIO | None
     flags, reasons = outside_range(validity, cs)
     for r in reasons:
         assert validity is not None  # no reasons without a range
-        print(f"warning: {name}: {r}; the model was {validity_text(validity)} and may be far off "
-              "there", file=file or sys.stderr)
+        from ..wording import fit
+
+        print(fit(f"warning: {name}: {r}; the model was {validity_text(validity)} and may be far off there"),
+              file=file or sys.stderr)
     return flags
 
 
@@ -620,7 +622,9 @@ def _flagged_warning(f: Path) -> Callable[[str], None]:
 
     def warn(r: str) -> None:
         tail = "" if IMPLAUSIBLE_KIND in r else "; those cycles are flagged (outside_validity markers on /events)"
-        print(f"warning: {f.name}: {r}{tail}", file=sys.stderr)
+        from ..wording import fit
+
+        print(fit(f"warning: {f.name}: {r}{tail}"), file=sys.stderr)
 
     return warn
 

@@ -251,7 +251,7 @@ def calibration_plot(path: Path) -> Figure:
                                   title=_title(path, f"{tooth.wheel.name} wheel", _used(tooth.revolutions_used)))
     if kind != CALIBRATION_KIND:
         raise CalibrationError(f"{path}: not a calibration table (its kind is not {CALIBRATION_KIND} or "
-                               f"{TOOTH_CALIBRATION_KIND}); plot the .json of `crankpress calibrate`, or a recording "
+                               f"{TOOTH_CALIBRATION_KIND}); give the .json of `crankpress calibrate`, or a recording "
                                "(.mcap)")
     enc = EncoderCalibration.load(path)
     error = enc.mark_deg - np.arange(enc.ppr) * (360.0 / enc.ppr)

@@ -81,9 +81,7 @@ def add_calibrate(sub: argparse._SubParsersAction) -> None:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     from ..progress import starting
-    from ..recording.output import check_output
 
-    check_output(args.output, inputs=(args.file,), what="a calibration")
     starting(f"calibrating from {args.file}")
     import numpy as np
 

@@ -309,7 +309,7 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"\nrecorded {out}")
     print(data_line(out, summary.messages))
     print(size_line(out, summary.bytes_data))
-    print(f"  {seconds(summary.wall_s)} wall clock, {factor(summary.realtime_factor)} real time")
+    print(f"  {seconds(summary.wall_s)} wall clock = {factor(summary.realtime_factor)} real time")
     _print_block_counts(summary.counts)
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")

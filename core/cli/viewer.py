@@ -278,7 +278,9 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
             from ..viz.log_model import log_reconstruction
 
             def warn(reason: str) -> None:
-                print(f"warning: {path.name}: {reason}; the model {Path(model).name} may be far off there",
+                from ..wording import fit
+
+                print(fit(f"warning: {path.name}: {reason}; the model {Path(model).name} may be far off there"),
                       file=sys.stderr)
 
             # scored with the recording's engine

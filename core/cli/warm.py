@@ -63,8 +63,8 @@ def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
         ("process a tooth wheel", ["process", f"{d}/teeth.mcap", "-o", f"{d}/teeth_p.mcap"]),
         ("train", ["train", f"{d}/fired_p.mcap", "-o", f"{d}/model", "--epochs", "2", "--train-cycles", "10",
                    "--val-cycles", "5", "--gap", "0"]),
-        ("predict", ["predict", f"{d}/model.json", f"{d}/fired_p.mcap", "-o", f"{d}/pred.mcap"]),
-        ("evaluate", ["evaluate", f"{d}/model.json", f"{d}/fired_p.mcap"]),
+        ("predict", ["predict", "--model", f"{d}/model.json", f"{d}/fired_p.mcap", "-o", f"{d}/pred.mcap"]),
+        ("evaluate", ["evaluate", "--model", f"{d}/model.json", f"{d}/fired_p.mcap"]),
     ]
 
 
@@ -121,7 +121,10 @@ def run_warm(args: argparse.Namespace) -> int:
             for label, argv in steps:
                 shown.set_postfix_str(label)
                 with _captured() as (_, err):
-                    status = main([*argv, "-q"])
+                    try:
+                        status = main([*argv, "-q"])
+                    except SystemExit as exc:  # the step's options refused by its parser
+                        status = exc.code if isinstance(exc.code, int) else 2
                 if status != 0:
                     last = (err.getvalue().strip().splitlines() or ["no message"])[-1]
                     shown.close()

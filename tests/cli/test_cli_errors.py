@@ -17,7 +17,7 @@ KINDS = ("directory", "empty", "damaged", "wrong_kind")
 
 def _commands() -> list[str]:
     sub = next(a for a in build_parser()._actions if a.choices and hasattr(a, "_name_parser_map"))
-    return sorted(sub.choices)
+    return sorted(set(sub.choices) - {"warm"})  # warm reads no file: it makes its own
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,7 @@ DEFAULTS = {
     "process": (["process", "{d}/run.mcap", "--encoder", "{d}/enc.json", "-q"], "run_processed.mcap"),
     "recover": (["recover", "{d}/run.mcap"], "run_recovered.mcap"),
     "train": (["train", "{d}/p.mcap", *TRAIN], "p_model.json"),
-    "predict": (["predict", "{d}/m.json", "{d}/p.mcap"], "p_pred.mcap"),
+    "predict": (["predict", "--model", "{d}/m.json", "{d}/p.mcap"], "p_pred.mcap"),
     "plot": (["plot", "{d}/enc.json"], "enc_calibration.png"),
 }
 
@@ -167,7 +167,7 @@ def test_tooth_wheel_defaults(tmp_path, capsys):
         w.on_message_received(m)
     w.stop()
     assert main(["import", str(tmp_path / "vehicle.blf"), "-q"]) == 0
-    assert f"-> {tmp_path / 'vehicle.mcap'}" in capsys.readouterr().out
+    assert f"-> {tmp_path / 'vehicle.mcap'}" in " ".join(capsys.readouterr().out.split())  # a long line wraps
     assert main(["process", str(tmp_path / "vehicle.mcap"), "-q"]) == 0
     assert str(tmp_path / "vehicle_processed.mcap") in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["vehicle.blf", "vehicle.mcap", "vehicle_processed.mcap",

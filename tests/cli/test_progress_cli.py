@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from crankpress import wording
 from crankpress.cli import COMMAND_MODULES, build_parser, command_named
 from crankpress.process.offline import ProcessSummary, format_summary
 from crankpress.progress import bar, bar_shown, compile_notice, track_data
@@ -192,7 +193,8 @@ def test_first_line_within_2_s_and_the_compile_notice_exactly_when_the_cache_is_
             "-o", str(tmp_path / "p.mcap")]
     first, out, err, status = _run_timed(argv, env, tmp_path)
     assert status == 0, err
-    assert out.splitlines()[0] == f"processing {raw_files / 'run.mcap'} into {tmp_path / 'p.mcap'}"
+    said = f"processing {raw_files / 'run.mcap'} into {tmp_path / 'p.mcap'}"  # wrapped when long
+    assert out.splitlines()[0] == wording.fit(said).splitlines()[0] and " ".join(out.split()).startswith(said)
     assert first < 2.0, f"first line after {first:.2f} s"
     assert err.count("note: compiling the processing kernels once") == 1, err
     first, out, err, status = _run_timed([*argv, "--overwrite"], env, tmp_path)

@@ -99,7 +99,7 @@ def test_train_with_defaults_on_60_cycles_chooses_a_split_says_it_and_marks_the_
     assert max(len(line) for line in _table_lines(out)) <= MAX_LINE_CHARS
     assert f"{n - n_train - n_val - gap} unseen cycles" in out
     # evaluate marks the same row, on the same validation scores
-    assert main(["evaluate", str(model), str(path)]) == 0
+    assert main(["evaluate", "--model", str(model), str(path)]) == 0
     again = capsys.readouterr().out
     assert _check_best(again, model) == best
     assert max(len(line) for line in _table_lines(again)) <= MAX_LINE_CHARS

@@ -70,7 +70,7 @@ def test_process_estimates_the_tooth_offset(recordings, name, capsys):
     phi, pattern, _, _, _, _, motored = CASES[name]
     raw = recordings / f"{name}.mcap"
     assert main(["process", str(raw), "-o", str(recordings / f"{name}_p.mcap"), "-q"]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # the summary wraps its long lines
     kind = "motored" if motored else "fired"
     m = re.search(rf"estimated from (\d+) {kind} cylinder-cycles.*?tdc_offset_deg = ([-+0-9.]+) deg .*?spread "
                   r"([0-9.]+) deg", out)

@@ -210,7 +210,7 @@ def test_reconstruction_pmax_is_the_one_predict_wrote(files, key):
 def test_the_refusal_names_every_figure_the_kind_gives(tmp_path):
     path = tmp_path / "r.mcap"
     with pytest.raises(ValueError, match=r"^--what pv: .*r\.mcap is a predicted recording, which gives "
-                                         r"--what reconstruction, --what pressure, --what cycles$"):
+                                         r"--what reconstruction, --what pressure, --what cycles; use one of them$"):
         choose_what("predicted", "pv", path)
     assert choose_what("processed", None, path) == "pressure"
     with pytest.raises(ValueError, match="raw tooth_wheel recording gives no figure before processing"):
