@@ -259,7 +259,9 @@ def run_train(args: argparse.Namespace) -> int:
     from ..progress import files_phrase, starting
 
     files = list(args.files)
-    starting(f"training {args.output} on {files_phrase(files)}")
+    if args.output is None:
+        args.output = default_output_stem(files[0])
+    starting(f"training the model {args.output} on {files_phrase(files)}")
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
     from ..model.workflow import PRIORS, check_distinct, save_bundle, train_recordings, validation_of
@@ -269,8 +271,6 @@ def run_train(args: argparse.Namespace) -> int:
     check_distinct(files)
     check_training_cost(args)
     settings = train_settings(args)
-    if args.output is None:
-        args.output = default_output_stem(files[0])
     for path in bundle_paths(args.output):
         check_output(path, inputs=tuple(files), overwrite=args.overwrite, what=OutputKind.MODEL)
     from ..recording.output import declare_output

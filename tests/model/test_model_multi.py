@@ -155,7 +155,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     capsys.readouterr()
     assert main(["predict", "--model", str(model), str(d / "fast_p.mcap"), str(d / "inside_p.mcap"),
                  "-o", str(d / "pred")]) == 0
-    err = capsys.readouterr().err
+    err = " ".join(capsys.readouterr().err.split())  # warnings wrap
     assert "warning: fast_p.mcap" in err and "outside the trained speed range" in err
     assert "inside_p.mcap" not in err
     fast = load_cycles(d / "fast_p.mcap")
@@ -173,7 +173,7 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
     # evaluate and view warn too; a load outside the trained loads flags the recording
     assert main(["evaluate", "--model", str(model), str(d / "fast_p.mcap")]) == 0
     n = len(fast)
-    err = capsys.readouterr().err
+    err = " ".join(capsys.readouterr().err.split())  # warnings wrap
     assert re.search(rf"{n} of {n} cycles .* outside the trained speed range (99\d|10\d\d)-15\d\d rpm", err)
     assert main(["view", str(d / "fast_p.mcap"), "--model", str(model), "-o", str(d / "fast.rrd")]) == 0
     assert "warning: fast_p.mcap" in capsys.readouterr().err
