@@ -12,7 +12,6 @@ the viewer cannot run.
 import contextlib
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.processes import stop_group
 
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
@@ -109,13 +109,7 @@ def display(tmp_path_factory):
                    XDG_DATA_HOME=str(home / "data"), XDG_CACHE_HOME=str(home / "cache"))
         yield env
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+        stop_group(proc)
         log.close()
 
 
@@ -213,13 +207,7 @@ def headless_viewer(home: Path):
             time.sleep(0.2)
         yield f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+        stop_group(proc)
         log.close()
 
 

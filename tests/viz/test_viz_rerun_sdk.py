@@ -10,8 +10,6 @@ blueprint store of an .rbl / .rrd), and the live path goes to `rerun --save` and
 
 import contextlib
 import itertools
-import os
-import signal
 import socket
 import subprocess
 import sys
@@ -26,6 +24,7 @@ import pytest
 
 rr = pytest.importorskip("rerun")
 import rerun.blueprint as rrb  # noqa: E402
+from helpers.processes import stop_group  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from crankpress.cli import main  # noqa: E402
@@ -321,14 +320,7 @@ def rerun_server(log: Path, *args: str):
             time.sleep(0.1)
         yield f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
-        # `rerun` is a Python shim running the real binary as its child: signal the whole group
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+        stop_group(proc)
 
 
 def _wait_stable(path: Path, quiet_s: float = 0.5, timeout_s: float = 20.0) -> None:
