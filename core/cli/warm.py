@@ -24,8 +24,9 @@ from .options import add_command, add_quiet
 
 __all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "COMMANDS"]
 
-#: How long ``warm`` takes with an empty cache on a 2-core machine, s (what it says it will take).
-WARM_S = 180.0
+#: How long ``warm`` takes with an empty cache on a 2-core machine, s (what it says it will take):
+#: 84 s measured in a fresh clone's `make` (CI), more on a loaded machine.
+WARM_S = 90.0
 
 
 def add_warm(sub: argparse._SubParsersAction) -> None:
