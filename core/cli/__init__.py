@@ -260,6 +260,11 @@ def _run(argv: Sequence[str] | None) -> int:
         sys.stderr.close()
         return 0
     except Exception as exc:  # every error: one line, the traceback only with --debug
+        from .signals import interrupting_signal
+
+        if (name := interrupting_signal()) is not None:  # the signal, turned into another exception
+            print(interrupted_line(name), file=sys.stderr)
+            return INTERRUPTED_STATUS
         if args.debug:
             traceback.print_exc()
         line = error_line(exc)

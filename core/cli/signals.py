@@ -48,6 +48,14 @@ def signal_name_of(exc: KeyboardInterrupt) -> str:
     return name if isinstance(name, str) and name.startswith("SIG") else "SIGINT"
 
 
+def interrupting_signal() -> str | None:
+    """The stop signal raised in the running command (``"SIGINT"`` ...), or None. A signal that
+    came during an import can reach ``main`` as another exception (a C extension's
+    initialisation turns the KeyboardInterrupt into ``ImportError: initialization failed``):
+    the command was still interrupted."""
+    return _raised[0] if _raised else None
+
+
 def _stop_at_once(signum: int, frame: FrameType | None) -> None:
     """End the process now: the ``interrupted`` line, status 130, nothing raised (a
     KeyboardInterrupt raised inside an import or at exit would print a traceback)."""

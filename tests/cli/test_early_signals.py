@@ -86,6 +86,27 @@ def test_interrupted_from_python_restores_the_handlers(tmp_path):
     assert {s: signal.getsignal(s) for s in before} == before
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_turned_into_another_exception_still_ends_as_interrupted(recording, tmp_path, monkeypatch, capsys,
+                                                                         sig):
+    """A signal during an import of the command (numpy's C extensions turn the KeyboardInterrupt
+    into ``ImportError: initialization failed``) ends the command as interrupted, status 130,
+    not as an internal error."""
+    import crankpress.cli.process as command
+    from crankpress.cli import main
+
+    def interrupted_import(args):
+        try:
+            signal.raise_signal(sig)
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(command, "run_process", interrupted_import)
+    assert main(["process", str(recording), "-o", str(tmp_path / "p.mcap")]) == 130
+    want = "interrupted" if sig == signal.SIGINT else "interrupted by SIGTERM"
+    assert capsys.readouterr().err.strip().splitlines()[-1] == want
+
+
 @pytest.mark.slow
 def test_first_sigterm_ends_the_simulators_pre_roll(tmp_path):
     """The simulator's pre-roll yields nothing until the trigger (60 s of simulated warm-up here,
