@@ -65,7 +65,7 @@ lock:
 	rm -rf .venv-lock
 	$(PYTHON) -m venv .venv-lock
 	.venv-lock/bin/python -m pip install --quiet uv==$(UV_VERSION)
-	.venv-lock/bin/uv pip compile pyproject.toml --extra test --extra lint --extra tdms --extra plot --extra dbc \
+	.venv-lock/bin/uv pip compile pyproject.toml --extra test --extra lint --extra tdms --extra plot --extra dbc --extra batch --extra mdf \
 		--universal --python-version 3.10 --custom-compile-command "make lock" --upgrade -o requirements.lock
 	rm -rf .venv-lock
 

@@ -16,7 +16,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[2]
-LOCKED_EXTRAS = ("test", "lint", "tdms")
+LOCKED_EXTRAS = ("test", "lint", "tdms", "plot", "dbc", "batch", "mdf")  # `make lock`'s
 
 
 def _canonical(name: str) -> str:
@@ -45,6 +45,7 @@ def test_every_requirement_is_pinned_within_its_range():
     wanted = [Requirement(r) for r in project["dependencies"]]
     for extra in LOCKED_EXTRAS:
         wanted += [Requirement(r) for r in project["optional-dependencies"][extra]]
+    wanted = [r for r in wanted if _canonical(r.name) != project["name"]]  # crankpress[batch,mdf]: listed above
     pins = _locked()
     for version in ("3.10", "3.11", "3.12", "3.13"):
         env = dict(default_environment(), python_version=version, python_full_version=f"{version}.0")
