@@ -269,6 +269,262 @@ def process_recording(src: str | Path, dst: str | Path, *,
     return summary
 
 
+# ---- one raw recording as `crankpress process` processes it (the command, `crankpress batch`) ----
+class EngineContradiction(ValueError):
+    """An ``--engine`` description contradicts the recording's own engine (the message names both)."""
+
+
+def check_engine(desc: EngineDescription, recorded: EngineDescription | None, recorded_ppr: int | None,
+                 stated: str, recording: str, *, recorded_wheel: tuple[int, int, str] | None = None) -> None:
+    """Refuse ``desc`` (``stated``, e.g. ``--engine e.toml``) where it contradicts the engine
+    ``recorded`` in ``recording`` (:func:`~crankpress.plausibility.engine_contradictions`):
+    an :class:`EngineContradiction` naming both values and ``--engine-override``."""
+    from ..plausibility import engine_contradictions
+
+    found = engine_contradictions(desc, recorded, recorded_ppr, recorded_wheel=recorded_wheel,
+                                  encoder_stated=desc.encoder_stated)
+    if found:
+        raise EngineContradiction(f"{stated} contradicts the engine of {recording}: {'; '.join(found)}; correct "
+                                  "the description (or leave --engine out to use the recording's own), or pass "
+                                  "--engine-override to use it anyway")
+
+
+def check_engine_against(desc: EngineDescription, info: RecordingInfo, stated: str) -> None:
+    """Refuse ``desc`` (``stated``: ``--engine PATH``) where it contradicts the engine of the
+    recording of ``info`` (its cylinders, firing order, encoder ppr, tooth wheel): :func:`check_engine`."""
+    from .calibration import encoder_ppr
+
+    check_engine(desc, info.engine, encoder_ppr(info.metadata), stated,
+                 info.name if info.path is not None else "the recording", recorded_wheel=_recorded_wheel(info))
+
+
+def _recorded_wheel(info: RecordingInfo) -> tuple[int, int, str] | None:
+    """``(positions, missing, name)`` of the first tooth block of a tooth-wheel recording's file."""
+    if info.path is None or not info.tooth_topics:
+        return None
+    for _, _, block in open_recording(info.path).iter_messages([info.tooth_topics[0]]):
+        if not isinstance(block, B.ToothBlock):
+            return None
+        return int(block.teeth), int(block.missing), str(block.pattern or f"{block.teeth}-{block.missing}")
+    return None
+
+
+def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = None,
+                              tooth_calibration: Path | None = None) -> None:
+    """Refuse a calibration the recording's chain would not use (it would be silently ignored):
+    ``--encoder`` is for an encoder recording, ``--tooth-calibration`` for a tooth-wheel one, and
+    an angle-domain export takes neither (its angle is the file's column)."""
+    chain = info.chain
+    takes = {"encoder": "--encoder", "teeth": "--tooth-calibration"}.get(chain)
+    source = {"encoder": "a coast-down of the encoder", "teeth": "a coast-down or an overrun of the wheel"}.get(chain)
+    what = {"encoder": "an encoder recording (/raw/encoder/)", "teeth": "a tooth-wheel recording (/raw/teeth/)",
+            "angle": "an angle-domain export (its angle is the file's column)"}[chain]
+    for flag, path in (("--encoder", encoder), ("--tooth-calibration", tooth_calibration)):
+        if path is not None and flag != takes:
+            hint = f"; pass {takes} instead (a table from `crankpress calibrate` on {source})" if takes else \
+                "; leave it out (this recording takes no calibration)"
+            raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
+
+
+def _silent(line: str) -> None:
+    """The default ``say`` / ``warn`` of :func:`plan_processing`: the line is only kept in the plan's notes."""
+
+
+@dataclass
+class ProcessPlan:
+    """What :func:`process_file` processes a raw recording with, loaded and checked against it."""
+
+    src: Path
+    info: RecordingInfo
+    override: EngineDescription | None  # the ``engine`` description given (None: the recording's)
+    engine: EngineDescription  # the one processed with
+    calibration: EncoderCalibration | ToothCalibration | None
+    tdc_options: dict = field(default_factory=dict)  # {"tdc_offset_deg": estimate} when it was estimated
+    tdc_note: str = ""  # how the TDC offset was found (or why not)
+    notes: list = field(default_factory=list)  # the warnings and notes said while planning, in order
+
+
+def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
+                    tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
+                    engine_override: bool = False, progress: bool = False,
+                    say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessPlan:
+    """Load and check everything :func:`process_file` processes ``src`` with, as ``crankpress process`` does.
+
+    The calibration must be the one the recording's chain takes (:func:`check_calibration_options`);
+    an encoder table is checked against the recording's edges
+    (:func:`~crankpress.process.calibration.check_against_recording`); the ``engine`` description
+    (overrides the recording's) against the recording's own engine unless ``engine_override``
+    (:func:`check_engine_against`); without a stated TDC offset it is estimated from the pressure
+    (:func:`estimate_tdc_offset`, one or two more passes over the file).
+
+    Parameters
+    ----------
+    src : path
+        Raw recording.
+    encoder, tooth_calibration : path, optional
+        Encoder calibration (.json of ``crankpress calibrate``) of an encoder recording; learned
+        tooth angles of a tooth-wheel one.
+    engine : path, optional
+        Engine description (.toml) to process with instead of the recording's.
+    engine_override : bool
+        Use ``engine`` even where it contradicts the recording's own engine.
+    progress : bool
+        Progress bars (and the note that the TDC offset is being estimated).
+    say, warn : callable
+        Each gets a line as soon as it is known: ``say`` the notes and warnings of ``process``'s
+        stdout, ``warn`` the one of its stderr (the built-in default engine is used). Every line is
+        also in :attr:`ProcessPlan.notes`.
+
+    Raises
+    ------
+    ValueError
+        A calibration of the other chain, an implausible encoder table, an engine that contradicts
+        the recording's (:class:`EngineContradiction`): the message names the file or option.
+    """
+    from ..engine_description import default_engine_warning, load_engine
+
+    src = Path(src)
+    notes: list[str] = []
+
+    def note(line: str, to: Callable[[str], object]) -> None:
+        notes.append(line)
+        to(line)
+
+    override = load_engine(Path(engine)) if engine is not None else None
+    rec = open_recording(src)
+    info = RecordingInfo.from_recording(rec)
+    enc_path = Path(encoder) if encoder is not None else None
+    tooth_path = Path(tooth_calibration) if tooth_calibration is not None else None
+    check_calibration_options(info, encoder=enc_path, tooth_calibration=tooth_path)
+    if override is not None and not engine_override:
+        check_engine_against(override, info, f"--engine {engine}")
+    desc = override if override is not None else info.engine
+    if desc.is_default:
+        note(default_engine_warning(desc), warn)
+    cal: EncoderCalibration | ToothCalibration | None
+    if info.chain == "angle":  # an angle-domain export: the angle is the file's column, no calibration
+        cal = None
+    elif info.chain == "teeth":
+        cal = ToothCalibration.load(tooth_path) if tooth_path is not None else None
+        if cal is None:
+            note("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart", say)
+    else:
+        from .calibration import check_against_recording, encoder_ppr
+
+        enc = EncoderCalibration.load(enc_path, ppr=encoder_ppr(info.metadata)) if enc_path is not None else None
+        if enc is None:
+            note("warning: no --encoder calibration: acceleration will carry the encoder's mark errors", say)
+        else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
+            check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
+        cal = enc
+    plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes)
+    plan.tdc_options, plan.tdc_note = estimate_tdc_offset(plan, engine_path=engine, progress=progress,
+                                                          say=lambda line: note(line, say))
+    return plan
+
+
+def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = None, progress: bool = False,
+                        say: Callable[[str], object] = _silent) -> tuple[dict, str]:
+    """The TDC offset to process ``plan``'s recording with when none is stated: ``({"tdc_offset_deg":
+    estimate}, note)``, or ``({}, note)`` when there is no pressure or no usable estimate (every figure
+    is then flagged TDC_UNKNOWN). The pressure decides the method
+    (:func:`~crankpress.process.tdc.pressure_asymmetry`, not the recording's ``mode``): fired cycles by
+    the compression before combustion (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), motored
+    ones by the loss-angle method (:func:`~crankpress.process.tdc.find_tdc_offset`, centred on their
+    symmetry axis). ``engine_path`` names the description the note says to write the offset into;
+    ``say`` gets the line that the estimate is being made (with ``progress``)."""
+    from .tdc import FIRED_MIN_CYCLES, METHODS_TOLERANCE_DEG, TdcError, find_fired_tdc_offset, find_tdc_offset
+
+    info, override, cal, src = plan.info, plan.override, plan.calibration, plan.src
+    stated = (override or info.engine).tdc_offset_deg
+    if stated is not None or info.chain == "angle":  # angle: the axis states TDC
+        return {}, ""
+    frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    if not info.analog_channels:
+        note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
+                f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
+        return {}, note
+    where = f"--engine {engine_path}" if engine_path else "an engine description (--engine)"
+    if progress:  # the summary says what was found; this pass over the file takes a while
+        say("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
+    try:
+        res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress)
+        why = res.usable()
+        if res.is_motored:
+            mres = find_tdc_offset(src, calibration=cal, engine=override,
+                                   expected_offset_deg=res.motored_offset_deg, progress=progress)
+            if mres.thermodynamic.n < FIRED_MIN_CYCLES:
+                why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
+            elif not mres.disagreement_deg <= METHODS_TOLERANCE_DEG:
+                why = f"motored cycles; the loss-angle and symmetry methods differ by {mres.disagreement_deg:.2f} deg"
+            else:
+                why = None
+            if why is None:
+                note = (f"TDC offset estimated from {mres.thermodynamic.n} motored cylinder-cycles (the pressure "
+                        f"shows no combustion): tdc_offset_deg = {mres.offset_deg:+.2f} deg (spread "
+                        f"{mres.thermodynamic.std_deg:.2f} deg std over cycles; method: thermodynamic loss angle, "
+                        f"the curve symmetry within {mres.disagreement_deg:.2f} deg); to make it permanent, write it "
+                        f"into {where}: `crankpress tdc {src} -o engine.toml`")
+                return {"tdc_offset_deg": mres.offset_deg}, note
+    except TdcError as e:
+        res, why = None, str(e)
+    if why is not None or res is None:
+        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the pressure ({why}): "
+                f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
+                "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
+        return {}, note
+    note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
+            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
+            f"write it into {where}: `crankpress tdc {src} --fired -o engine.toml`")
+    return {"tdc_offset_deg": res.offset_deg}, note
+
+
+def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None = None,
+                 tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
+                 engine_override: bool = False, step_deg: float = 1.0, pegging_method: str = "auto",
+                 overwrite: bool = False, progress: bool = False,
+                 listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
+                 say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessSummary:
+    """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
+    does: :func:`plan_processing` (the calibration, the engine, the TDC offset; pass ``plan`` when
+    made already), then :func:`process_recording` with the stated offset checked against the fired
+    cycles (:func:`~crankpress.process.tdc.stated_offset_warning`). The summary carries the plan's
+    TDC note; :func:`refuse_unusable` says whether the result can be used.
+
+    Parameters are those of :func:`plan_processing` and :func:`process_recording`; the inputs
+    (``src``, the calibration, the engine description) are never replaced by ``dst``.
+    """
+    src, dst = Path(src), Path(dst)
+    inputs = tuple(Path(p) for p in (src, encoder, tooth_calibration, engine) if p is not None)
+    check_output(dst, inputs=inputs, overwrite=overwrite, what=OutputKind.RECORDING)
+    if plan is None:
+        plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
+                               engine_override=engine_override, progress=progress, say=say, warn=warn)
+    summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
+                                progress=progress, pegging_method=pegging_method, engine=plan.override,
+                                info=plan.info, listeners=listeners,
+                                check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
+                                **plan.tdc_options)
+    summary.tdc_note = plan.tdc_note
+    return summary
+
+
+def refuse_unusable(summary: ProcessSummary, source: Path) -> str | None:
+    """None, or the error line when the run gave no usable result (:func:`no_usable_result`;
+    ``process`` then exits 1, ``batch`` counts the recording failed). A file without a single cycle
+    is removed (before the summary is printed, which then says so); one whose cycles are all flagged
+    is kept: its flags say, cycle by cycle, why no figure can be used (``crankpress info``, ``view``)."""
+    why = no_usable_result(summary)
+    if why is None:
+        return None
+    if summary.flags:
+        kept = f"{summary.path} kept for its flags (crankpress info)"
+    else:
+        summary.path.unlink(missing_ok=True)
+        kept = "no file kept"
+    return f"error: {source}: no usable cycle ({why}): {kept}"
+
+
 def engine_as_processed(desc: EngineDescription, config: PipelineConfig) -> dict:
     """The ``engine`` section of a derived recording: the engine as the chain used it, with
     the TDC offset it processed with (stated, declared by the source, or estimated by

@@ -586,6 +586,9 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
 FIRED_MAX_STD_DEG = 2.0
 #: Fewest cylinder-cycles a fired estimate needs.
 FIRED_MIN_CYCLES = 3
+#: Largest accepted difference between the loss-angle and the symmetry estimate of motored cycles, deg
+#: (``crankpress tdc --tolerance``, and ``process`` on motored cycles without a stated offset).
+METHODS_TOLERANCE_DEG = 0.2
 #: A cylinder-cycle whose fired estimate lies more than this many robust standard deviations
 #: (1.4826 x the median absolute deviation, at least ``FIRED_OUTLIER_FLOOR_DEG``) from the median
 #: of all is a failed fit and is left out: a window that ends well before TDC lets the exponent

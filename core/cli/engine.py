@@ -13,8 +13,8 @@ if TYPE_CHECKING:
     from ..engine_description import EngineDescription
     from ..recording.info import RecordingInfo
 
-__all__ = ["add_engine_config", "add_engine_option", "add_engine_override", "engine_override", "check_engine",
-           "check_against", "EngineContradiction", "resolve_for", "test_point_section"]
+__all__ = ["add_engine_config", "add_engine_option", "add_engine_override", "engine_override", "check_against",
+           "resolve_for", "test_point_section"]
 
 
 def add_engine_option(parser: argparse._ActionsContainer, what: str = "the recording's engine metadata", *,
@@ -36,15 +36,11 @@ def add_engine_override(parser: argparse._ActionsContainer) -> None:
                              "firing order, encoder ppr); without it such a description is refused")
 
 
-class EngineContradiction(ValueError):
-    """An ``--engine`` description contradicts the recording's own engine (the message names both)."""
-
-
 def engine_override(args: argparse.Namespace, against: RecordingInfo | dict | None = None
                     ) -> EngineDescription | None:
     """The :class:`~crankpress.engine_description.EngineDescription` of ``--engine`` (None when not
     given), checked against the engine of ``against`` (a recording's info or metadata) unless
-    ``--engine-override``: see :func:`check_engine`."""
+    ``--engine-override``: see :func:`check_against`."""
     from ..engine_description import load_engine
 
     path = getattr(args, "engine", None)
@@ -59,49 +55,14 @@ def engine_override(args: argparse.Namespace, against: RecordingInfo | dict | No
 def check_against(args: argparse.Namespace, desc: EngineDescription | None, against: RecordingInfo | dict) -> None:
     """Refuse ``desc`` (the ``--engine`` of ``args``; None: nothing to check) where it contradicts
     the engine of ``against`` (a recording's info or metadata), unless ``--engine-override``
-    (:func:`check_engine`)."""
+    (:func:`~crankpress.process.offline.check_engine_against`)."""
     if desc is None or getattr(args, "engine_override", False):
         return
+    from ..process.offline import check_engine_against
     from ..recording.info import RecordingInfo
 
     info = against if isinstance(against, RecordingInfo) else RecordingInfo.from_metadata(against)
-    check_engine(desc, info.engine, _recorded_ppr(info.metadata), f"--engine {args.engine}",
-                 info.name if info.path is not None else "the recording", recorded_wheel=_recorded_wheel(info))
-
-
-def _recorded_ppr(metadata: dict) -> int | None:
-    from ..process.calibration import encoder_ppr
-
-    return encoder_ppr(metadata)
-
-
-def _recorded_wheel(info: RecordingInfo) -> tuple[int, int, str] | None:
-    """``(positions, missing, name)`` of the first tooth block of a tooth-wheel recording's file."""
-    if info.path is None or not info.tooth_topics:
-        return None
-    from ..recording.blocks import ToothBlock
-    from ..recording.reader import open_recording
-
-    for _, _, block in open_recording(info.path).iter_messages([info.tooth_topics[0]]):
-        if not isinstance(block, ToothBlock):
-            return None
-        return int(block.teeth), int(block.missing), str(block.pattern or f"{block.teeth}-{block.missing}")
-    return None
-
-
-def check_engine(desc: EngineDescription, recorded: EngineDescription | None, recorded_ppr: int | None,
-                 stated: str, recording: str, *, recorded_wheel: tuple[int, int, str] | None = None) -> None:
-    """Refuse ``desc`` (``stated``, e.g. ``--engine e.toml``) where it contradicts the engine
-    ``recorded`` in ``recording`` (:func:`~crankpress.plausibility.engine_contradictions`):
-    an :class:`EngineContradiction` naming both values and ``--engine-override``."""
-    from ..plausibility import engine_contradictions
-
-    found = engine_contradictions(desc, recorded, recorded_ppr, recorded_wheel=recorded_wheel,
-                                  encoder_stated=desc.encoder_stated)
-    if found:
-        raise EngineContradiction(f"{stated} contradicts the engine of {recording}: {'; '.join(found)}; correct "
-                                  "the description (or leave --engine out to use the recording's own), or pass "
-                                  "--engine-override to use it anyway")
+    check_engine_against(desc, info, f"--engine {args.engine}")
 
 
 def resolve_for(metadata: dict, override: EngineDescription | None = None, *,

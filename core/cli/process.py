@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from .options import (
     FRACTION,
@@ -20,33 +19,9 @@ from .options import (
     output_or_default,
 )
 
-if TYPE_CHECKING:
-    from ..engine_description import EngineDescription
-    from ..process.calibration import EncoderCalibration
-    from ..process.offline import ProcessSummary
-    from ..process.tooth_calibration import ToothCalibration
-    from ..recording.info import RecordingInfo
-
 #: The default names' tags: ``x.mcap`` -> ``x_processed.mcap`` (process, record --process), and
 #: ``coastdown.mcap`` -> ``coastdown_encoder.json`` (calibrate; ``_teeth.json`` for a tooth wheel).
 PROCESSED_TAG, ENCODER_TAG, TEETH_TAG = "_processed", "_encoder", "_teeth"
-
-
-def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = None,
-                              tooth_calibration: Path | None = None) -> None:
-    """Refuse a calibration the recording's chain would not use (it would be silently ignored):
-    ``--encoder`` is for an encoder recording, ``--tooth-calibration`` for a tooth-wheel one, and
-    an angle-domain export takes neither (its angle is the file's column)."""
-    chain = info.chain
-    takes = {"encoder": "--encoder", "teeth": "--tooth-calibration"}.get(chain)
-    source = {"encoder": "a coast-down of the encoder", "teeth": "a coast-down or an overrun of the wheel"}.get(chain)
-    what = {"encoder": "an encoder recording (/raw/encoder/)", "teeth": "a tooth-wheel recording (/raw/teeth/)",
-            "angle": "an angle-domain export (its angle is the file's column)"}[chain]
-    for flag, path in (("--encoder", encoder), ("--tooth-calibration", tooth_calibration)):
-        if path is not None and flag != takes:
-            hint = f"; pass {takes} instead (a table from `crankpress calibrate` on {source})" if takes else \
-                "; leave it out (this recording takes no calibration)"
-            raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
 
 
 def add_calibrate(sub: argparse._SubParsersAction) -> None:
@@ -225,37 +200,14 @@ def run_process(args: argparse.Namespace) -> int:
 
     check_viewer_save(args)
     starting(f"processing {args.file} into {out}")
-    from ..process.offline import format_summary, process_recording, read_counter_blocks
-    from ..recording.info import ENCODER_TOPICS, RecordingInfo
-    from ..recording.reader import open_recording
-    from .engine import check_against, engine_override, warn_default_engine
+    import functools
 
-    override = engine_override(args)
-    rec = open_recording(args.file)
-    info = RecordingInfo.from_recording(rec)
-    check_calibration_options(info, encoder=args.encoder, tooth_calibration=args.tooth_calibration)
-    check_against(args, override, info)
-    engine = override if override is not None else info.engine
-    warn_default_engine(engine)
-    cal: EncoderCalibration | ToothCalibration | None
-    if info.chain == "angle":  # an angle-domain export: the angle is the file's column, no calibration
-        cal = None
-    elif info.chain == "teeth":
-        from ..process.tooth_calibration import ToothCalibration
+    from ..process.offline import format_summary, plan_processing, process_file, refuse_unusable
 
-        cal = ToothCalibration.load(args.tooth_calibration) if args.tooth_calibration else None
-        if cal is None:
-            print("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart")
-    else:
-        from ..process.calibration import EncoderCalibration, check_against_recording, encoder_ppr
-
-        enc = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
-        if enc is None:
-            print("warning: no --encoder calibration: acceleration will carry the encoder's mark errors")
-        else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
-            check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(args.encoder))
-        cal = enc
-    tdc_options, tdc_note = _tdc_offset(args, info, override, cal)
+    plan = plan_processing(args.file, encoder=args.encoder, tooth_calibration=args.tooth_calibration,
+                           engine=args.engine, engine_override=args.engine_override, progress=not args.quiet,
+                           say=print, warn=functools.partial(print, file=sys.stderr))
+    engine = plan.engine
     from .can_results import open_replay_bus
     from .viewer import block_listener, open_job_viewer
 
@@ -267,14 +219,11 @@ def run_process(args: argparse.Namespace) -> int:
         from .viewer import attach_combustion
 
         attach_combustion(listeners, engine.geometry)
-    summary = process_recording(args.file, out, calibration=cal, step_deg=args.step, overwrite=args.overwrite,
-                                progress=not args.quiet, pegging_method=args.pegging, engine=override, info=info,
-                                listeners=listeners,
-                                check_tdc_offset=not tdc_options and info.chain != "angle", **tdc_options)
+    summary = process_file(args.file, out, step_deg=args.step, pegging_method=args.pegging, overwrite=args.overwrite,
+                           progress=not args.quiet, listeners=listeners, plan=plan)
     if viewer is not None:
         viewer.close()
-    summary.tdc_note = tdc_note
-    refusal = _refuse_unusable(summary, args.file)
+    refusal = refuse_unusable(summary, args.file)
     print(format_summary(summary))
     if results is not None:
         from .can_results import replay_results
@@ -288,79 +237,6 @@ def run_process(args: argparse.Namespace) -> int:
         return 0
     print(refusal, file=sys.stderr)
     return 1
-
-
-def _refuse_unusable(summary: ProcessSummary, source: Path) -> str | None:
-    """None, or the error line when the run gave no usable result
-    (:func:`~crankpress.process.offline.no_usable_result`; ``process`` then exits 1). A file without
-    a single cycle is removed (before the summary is printed, which then says so); one whose cycles
-    are all flagged is kept: its flags say, cycle by cycle, why no figure can be used
-    (``crankpress info``, ``view``)."""
-    from ..process.offline import no_usable_result
-
-    why = no_usable_result(summary)
-    if why is None:
-        return None
-    if summary.flags:
-        kept = f"{summary.path} kept for its flags (crankpress info)"
-    else:
-        summary.path.unlink(missing_ok=True)
-        kept = "no file kept"
-    return f"error: {source}: no usable cycle ({why}): {kept}"
-
-
-def _tdc_offset(args: argparse.Namespace, info: RecordingInfo, override: EngineDescription | None,
-                cal: EncoderCalibration | ToothCalibration | None) -> tuple[dict, str]:
-    """The TDC offset to process with when none is stated: ``({"tdc_offset_deg": estimate}, note)``,
-    or ``({}, note)`` when there is no pressure or no usable estimate (every figure is then flagged
-    TDC_UNKNOWN). The pressure decides the method (:func:`~crankpress.process.tdc.pressure_asymmetry`,
-    not the recording's ``mode``): fired cycles by the compression before combustion
-    (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), motored ones by the loss-angle method
-    (:func:`~crankpress.process.tdc.find_tdc_offset`, centred on their symmetry axis)."""
-    from ..process.tdc import FIRED_MIN_CYCLES, TdcError, find_fired_tdc_offset, find_tdc_offset
-    from .tdc import DEFAULT_TOLERANCE_DEG
-
-    stated = (override or info.engine).tdc_offset_deg
-    if stated is not None or info.chain == "angle":  # angle: the axis states TDC
-        return {}, ""
-    frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
-    if not info.analog_channels:
-        note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
-                f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
-        return {}, note
-    where = f"--engine {args.engine}" if args.engine else "an engine description (--engine)"
-    if not args.quiet:  # the summary says what was found; this pass over the file takes a while
-        print("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
-    try:
-        res = find_fired_tdc_offset(args.file, calibration=cal, engine=override, progress=not args.quiet)
-        why = res.usable()
-        if res.is_motored:
-            mres = find_tdc_offset(args.file, calibration=cal, engine=override,
-                                   expected_offset_deg=res.motored_offset_deg, progress=not args.quiet)
-            if mres.thermodynamic.n < FIRED_MIN_CYCLES:
-                why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
-            elif not mres.disagreement_deg <= DEFAULT_TOLERANCE_DEG:
-                why = f"motored cycles; the loss-angle and symmetry methods differ by {mres.disagreement_deg:.2f} deg"
-            else:
-                why = None
-            if why is None:
-                note = (f"TDC offset estimated from {mres.thermodynamic.n} motored cylinder-cycles (the pressure "
-                        f"shows no combustion): tdc_offset_deg = {mres.offset_deg:+.2f} deg (spread "
-                        f"{mres.thermodynamic.std_deg:.2f} deg std over cycles; method: thermodynamic loss angle, "
-                        f"the curve symmetry within {mres.disagreement_deg:.2f} deg); to make it permanent, write it "
-                        f"into {where}: `crankpress tdc {args.file} -o engine.toml`")
-                return {"tdc_offset_deg": mres.offset_deg}, note
-    except TdcError as e:
-        res, why = None, str(e)
-    if why is not None or res is None:
-        note = (f"warning: no tdc_offset_deg stated and none could be estimated from the pressure ({why}): "
-                f"angles count from {frame} and every per-cycle figure is flagged TDC_UNKNOWN; state it in the "
-                "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
-        return {}, note
-    note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
-            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
-            f"write it into {where}: `crankpress tdc {args.file} --fired -o engine.toml`")
-    return {"tdc_offset_deg": res.offset_deg}, note
 
 
 COMMANDS = (add_calibrate, add_process)

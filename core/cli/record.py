@@ -228,7 +228,7 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     from .engine import warn_default_engine
 
     info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
-    from .process import check_calibration_options
+    from ..process.offline import check_calibration_options
 
     check_calibration_options(info, encoder=args.encoder)
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None

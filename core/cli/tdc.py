@@ -22,7 +22,8 @@ from .options import (
 if TYPE_CHECKING:
     from ..process.tdc import FiredTdcResult, TdcResult
 
-#: Largest accepted difference between the two methods, deg (``--tolerance``).
+#: Largest accepted difference between the two methods, deg (``--tolerance``): process.tdc.METHODS_TOLERANCE_DEG
+#: (a literal here: importing process.tdc pulls in scipy); tests/cli/test_cli_defaults.py keeps the two equal.
 DEFAULT_TOLERANCE_DEG = 0.2
 
 
@@ -159,7 +160,7 @@ def run_tdc(args: argparse.Namespace) -> int:
 
     engine = engine_override(args)
     info = read_info(args.file)
-    from .process import check_calibration_options
+    from ..process.offline import check_calibration_options
 
     check_calibration_options(info, encoder=args.encoder)
     check_against(args, engine, info)

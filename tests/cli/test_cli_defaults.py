@@ -29,6 +29,7 @@ from crankpress.model.workflow import DEFAULT_SPLIT, Split, train_bundle
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.offline import process_recording
 from crankpress.process.pipeline import PipelineConfig
+from crankpress.process.tdc import METHODS_TOLERANCE_DEG
 from crankpress.process.tooth_calibration import learn_tooth_angles
 
 
@@ -122,6 +123,8 @@ def test_process_and_calibrate_defaults():
     a = parse("calibrate", "coast.mcap", "-o", "enc.json")
     assert a.min_speed == kw(calibrate_from_blocks, "min_speed_fraction")
     assert a.method == kw(learn_tooth_angles, "method")
+    a = parse("tdc", "motored.mcap")
+    assert a.tolerance == METHODS_TOLERANCE_DEG  # process's estimate of motored cycles accepts what tdc does
 
 
 def test_every_help_text_renders():
