@@ -81,6 +81,7 @@ ANNOTATED_MODULES = [
     "crankpress.process.cam",
     "crankpress.process.coalesce",
     "crankpress.process.cycle_store",
+    "crankpress.process.cycle_table",
     "crankpress.process.cycles",
     "crankpress.process.dataset",
     "crankpress.process.derived",

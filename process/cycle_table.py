@@ -1,0 +1,260 @@
+"""The per-cycle result table: one row per cycle x cylinder of a processed recording, on pyarrow.
+
+:func:`cycle_table` turns a derived recording's ``/derived/cycles`` into a
+:class:`pyarrow.Table`: the recording's name, its source's SHA-256, the operating point
+(``speed_rpm``, ``load_nm`` of its ``test_point`` metadata) and every field of
+:class:`~crankpress.recording.blocks.CycleMetrics` in the block's order (a field added to the
+block appears without a change here): integers (``cycle``, ``cylinder``, the ``flags`` bit set of
+:class:`~crankpress.recording.blocks.CycleFlag`, the ``combustion`` value of
+:class:`~crankpress.recording.blocks.CombustionClass`) as int64, figures as float64, ``source``
+as a string. With a ``crankpress predict`` output its figures join on (cycle, cylinder) as
+``reconstructed_<field>``. The schema carries :data:`TABLE_VERSION` and each column's unit.
+
+A campaign is a Parquet dataset partitioned by recording (hive layout),
+``ROOT/cycles/recording=<key>/part-0.parquet`` (:func:`write_partition`), with the failures
+of a batch in ``ROOT/failures.parquet`` (:func:`write_failures`); :func:`read_campaign` reads it.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import time
+import urllib.parse
+from collections.abc import Iterable
+from dataclasses import fields
+from pathlib import Path
+
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
+
+__all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
+           "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
+           "partition_path", "read_campaign", "FAILURES_NAME"]
+
+#: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
+#: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
+TABLE_VERSION = 1
+#: The schema metadata key of :data:`TABLE_VERSION`.
+VERSION_KEY = b"crankpress.cycle_table_version"
+#: Where a derived recording keeps its CycleMetrics, and where a prediction keeps the reconstruction's.
+CYCLES_TOPIC = "/derived/cycles"
+PREDICTED_CYCLES_TOPIC = "/model/cycles"
+#: Prefix of a prediction's columns.
+RECONSTRUCTED_PREFIX = "reconstructed_"
+#: The columns a prediction joins on.
+KEY_FIELDS = ("cycle", "cylinder")
+#: The enumerations of integer fields (field metadata ``enum``).
+_ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {"flags": CycleFlag, "combustion": CombustionClass}
+#: The failures table of a batch, beside ``cycles/``.
+FAILURES_NAME = "failures.parquet"
+_PART_NAME = "part-0.parquet"
+
+
+def _kind(field_type: object) -> pa.DataType:
+    """The arrow type of a CycleMetrics field of annotation ``field_type``."""
+    if field_type in ("int", int):
+        return pa.int64()
+    if field_type in ("float", float):
+        return pa.float64()
+    if field_type in ("str", str):
+        return pa.string()
+    raise TypeError(f"CycleMetrics field type {field_type!r} has no column type in process/cycle_table.py")
+
+
+def _unit(name: str, kind: pa.DataType) -> str:
+    """The unit of a figure, by the unit its name ends in (:func:`~crankpress.process.can_results.figure_encoding`)."""
+    if not pa.types.is_floating(kind):
+        return ""
+    from .can_results import ResultsCanError, figure_encoding
+
+    try:
+        return figure_encoding(name).unit
+    except ResultsCanError:
+        return ""
+
+
+def _field(name: str, kind: pa.DataType, unit: str = "", description: str = "") -> pa.Field:
+    meta = {}
+    if unit:
+        meta[b"unit"] = unit.encode()
+    if description:
+        meta[b"description"] = description.encode()
+    return pa.field(name, kind, metadata=meta or None)
+
+
+def _metric_fields(prefix: str = "", skip: Iterable[str] = ()) -> list[pa.Field]:
+    out = []
+    for f in fields(CycleMetrics):
+        if f.name in skip:
+            continue
+        kind = _kind(f.type)
+        values = _ENUMS.get(f.name)
+        desc = (f"{values.__name__} ({'bit set' if issubclass(values, enum.IntFlag) else 'value'}: "
+                + ", ".join(f"{int(m)} {m.name}" for m in values) + ")") if values else ""
+        out.append(_field(prefix + f.name, kind, _unit(f.name, kind), desc))
+    return out
+
+
+def table_schema(*, predicted: bool = False) -> pa.Schema:
+    """The table's schema (:data:`TABLE_VERSION` in its metadata, each figure's unit in its field's)."""
+    head = [_field("recording", pa.string(), description="the recording's partition key (recording_key)"),
+            _field("source_sha256", pa.string(), description="SHA-256 of the raw recording processed"),
+            _field("speed_rpm", pa.float64(), "rpm", "the test point's speed (NaN: not stated)"),
+            _field("load_nm", pa.float64(), "N m", "the test point's load (NaN: not stated)")]
+    cols = head + _metric_fields()
+    if predicted:
+        cols += _metric_fields(RECONSTRUCTED_PREFIX, skip=KEY_FIELDS)
+    return pa.schema(cols, metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+
+
+def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict]:
+    from ..recording.reader import open_recording
+
+    rec = open_recording(path)
+    rows = [b for _, _, b in rec.iter_messages([topic]) if isinstance(b, CycleMetrics)]
+    rows.sort(key=lambda b: (b.cycle, b.cylinder))
+    return rows, rec.metadata
+
+
+def _number(value: object) -> float:
+    """A metadata number as float (NaN when missing or not a number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return math.nan
+    return float(value)
+
+
+def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | None = None,
+                predicted: str | Path | None = None) -> pa.Table:
+    """The per-cycle table of a processed recording: one row per cycle x cylinder, in cycle order.
+
+    Parameters
+    ----------
+    derived : str or Path
+        A processed recording (``crankpress process``).
+    recording : str
+        The ``recording`` column (in a campaign, :func:`recording_key`).
+    source_sha256 : str, optional
+        The raw recording's SHA-256; None: the derived file's provenance ``source_sha256``.
+    predicted : str or Path, optional
+        A ``crankpress predict`` output of ``derived``: its CycleMetrics join on (cycle, cylinder) as
+        ``reconstructed_<field>`` (NaN, or null for integers and strings, where it has no row).
+
+    Raises
+    ------
+    ValueError
+        ``derived`` has no ``/derived/cycles`` (a raw recording: process it first), or ``predicted``
+        no ``/model/cycles``.
+    """
+    rows, metadata = _read_metrics(derived, CYCLES_TOPIC)
+    if not rows:
+        raise ValueError(f"{derived}: no per-cycle figures (no {CYCLES_TOPIC} messages); process the recording "
+                         "first (`crankpress process`)")
+    tp = metadata.get("test_point") or {}
+    prov = metadata.get("provenance") or {}
+    if source_sha256 is None:
+        sha = prov.get("source_sha256")
+        source_sha256 = sha if isinstance(sha, str) else None
+    schema = table_schema(predicted=predicted is not None)
+    n = len(rows)
+    columns: dict[str, list] = {"recording": [recording] * n, "source_sha256": [source_sha256] * n,
+                                "speed_rpm": [_number(tp.get("speed_rpm"))] * n,
+                                "load_nm": [_number(tp.get("load_nm"))] * n}
+    names = [f.name for f in fields(CycleMetrics)]
+    for name in names:
+        columns[name] = [getattr(b, name) for b in rows]
+    if predicted is not None:
+        pred_rows, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
+        if not pred_rows:
+            raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
+                             "expected a `crankpress predict` output")
+        by_key = {(b.cycle, b.cylinder): b for b in pred_rows}
+        matched = [by_key.get((b.cycle, b.cylinder)) for b in rows]
+        for name in names:
+            if name in KEY_FIELDS:
+                continue
+            missing = math.nan if schema.field(RECONSTRUCTED_PREFIX + name).type == pa.float64() else None
+            columns[RECONSTRUCTED_PREFIX + name] = [missing if p is None else getattr(p, name) for p in matched]
+    return pa.Table.from_pydict(columns, schema=schema)
+
+
+def recording_key(path: Path, inputs_root: Path) -> str:
+    """The partition name of recording ``path``: its path relative to ``inputs_root`` (the common
+    folder of a batch's inputs) without its suffix, "/" written "__" (``runs/a/p1.mcap`` under
+    ``runs`` -> ``a__p1``); unique within a batch.
+
+    Raises
+    ------
+    ValueError
+        ``path`` does not lie under ``inputs_root``.
+    """
+    path, root = Path(path), Path(inputs_root)
+    try:
+        rel = path.relative_to(root) if path.is_absolute() == root.is_absolute() else \
+            path.resolve().relative_to(root.resolve())
+    except ValueError:
+        raise ValueError(f"{path} is not under the inputs' folder {root}; pass the common folder of the "
+                         "inputs") from None
+    return "__".join(rel.with_suffix("").parts)
+
+
+def partition_path(root: str | Path, recording: str) -> Path:
+    """``root/cycles/recording=<recording>/part-0.parquet`` (the name URI-escaped, as pyarrow reads it back)."""
+    return Path(root) / "cycles" / f"recording={urllib.parse.quote(recording, safe='')}" / _PART_NAME
+
+
+def _write_atomic(table: pa.Table, path: Path) -> Path:
+    """Write ``table`` to ``path`` through a temporary name in its folder, then rename (replacing)."""
+    from ..recording.output import temp_name
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(temp_name(path.name, os.urandom(4).hex(), hidden=True))
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_partition(table: pa.Table, root: str | Path, recording: str) -> Path:
+    """Write one recording's :func:`cycle_table` as its partition of the campaign at ``root``
+    (:func:`partition_path`, replacing an older one), atomically; returns the file.
+
+    The ``recording`` column is left out of the file: the partition's folder name carries it
+    (``pyarrow.dataset.dataset(root / "cycles", partitioning="hive")`` and
+    ``pandas.read_parquet(root / "cycles")`` restore it; :func:`read_campaign` as a string always).
+    """
+    if "recording" in table.column_names:
+        table = table.drop_columns(["recording"])
+    return _write_atomic(table, partition_path(root, recording))
+
+
+def write_failures(rows: Iterable[tuple[str | Path, str] | tuple[str | Path, str, float]], root: str | Path) -> Path:
+    """Write a batch's failures as ``root/failures.parquet`` (columns ``path``, ``reason`` and
+    ``time``: UTC, when it failed; rows of (path, reason) get the time of the call); returns the file."""
+    now = time.time()
+    paths, reasons, times = [], [], []
+    for row in rows:
+        paths.append(str(row[0]))
+        reasons.append(str(row[1]))
+        times.append(float(row[2]) if len(row) > 2 else now)  # type: ignore[misc]
+    schema = pa.schema([pa.field("path", pa.string()), pa.field("reason", pa.string()),
+                        pa.field("time", pa.timestamp("us", tz="UTC"))],
+                       metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+    table = pa.Table.from_pydict({"path": paths, "reason": reasons,
+                                  "time": [int(round(t * 1e6)) for t in times]}, schema=schema)
+    return _write_atomic(table, Path(root) / FAILURES_NAME)
+
+
+def read_campaign(root: str | Path) -> pa.Table:
+    """Every recording's rows of the campaign at ``root`` (:func:`write_partition`), ``recording``
+    as a string column (also for names that look like numbers)."""
+    import pyarrow.dataset as ds  # type: ignore[import-untyped]
+
+    part = ds.partitioning(pa.schema([pa.field("recording", pa.string())]), flavor="hive")
+    return ds.dataset(Path(root) / "cycles", format="parquet", partitioning=part).to_table()
