@@ -14,11 +14,11 @@ writes the recording's partition of the campaign table
     out/failures.parquet                                                       this run's failures
     out/.crankpress-batch/<key>.json                                           one manifest a recording
 
-A recording is skipped when its manifest (:func:`manifest_of`) matches what it would be processed
-with now and its outputs exist; a task that does not finish leaves no manifest, so a rerun of a
-killed batch redoes exactly the unfinished recordings. A recording that fails (a corrupt,
-truncated or foreign file, no usable cycle, a worker that died on it) is reported with its reason
-and every other one is processed.
+A recording is skipped when its manifest (:func:`manifest_of`) records that it was made from what
+it would be processed with now and its outputs exist (:func:`up_to_date`); a task that does not
+finish leaves no manifest, so a rerun of a killed batch redoes exactly the unfinished recordings.
+A recording that fails (a corrupt, truncated or foreign file, no usable cycle, a worker that died
+on it) is reported with its reason and every other one is processed.
 """
 
 from __future__ import annotations
@@ -38,8 +38,9 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
-__all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task", "manifest_of", "code_version",
-           "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR", "DERIVED_DIR",
+__all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task", "manifest_of", "made_from",
+           "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
+           "DERIVED_DIR",
            "PROCESSED_TAG", "PREDICTED_TAG", "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
            "ALLOWED_FAILURES"]
 
@@ -151,19 +152,33 @@ def files_sha256(paths: Sequence[Path]) -> str:
     return h.hexdigest()
 
 
-def manifest_of(job: BatchJob, source_sha256: str) -> dict:
-    """The manifest of ``job``'s outputs: what they were made from (the source's and every input
-    file's SHA-256, the code version) and where they are (relative to ``out``). A recording is up
-    to date when its stored manifest equals this one and every output exists."""
-    outputs = {"derived": job.derived.relative_to(job.out).as_posix()}
-    if job.predicted is not None:
-        outputs["predicted"] = job.predicted.relative_to(job.out).as_posix()
-    from .cycle_table import partition_path
+def made_from(job: BatchJob, source_sha256: str) -> dict:
+    """What ``job``'s outputs are made from, as its manifest records it: the source's and every input
+    file's SHA-256 (None: not given), ``engine_override``, the code version (:func:`code_version`)
+    and where the outputs go (relative to ``out``)."""
+    rel = {"derived": job.derived.relative_to(job.out).as_posix(),
+           "predicted": job.predicted.relative_to(job.out).as_posix() if job.predicted is not None else None}
+    return {"source_sha256": source_sha256, **dict(job.inputs_sha256), "engine_override": job.engine_override,
+            "code": job.code, "layout": rel}
 
-    outputs["partition"] = partition_path(job.out, job.key).relative_to(job.out).as_posix()
-    return {"manifest": MANIFEST_VERSION, "source": job.src.name, "source_sha256": source_sha256,
-            **dict(job.inputs_sha256), "engine_override": job.engine_override, "code": job.code,
-            "outputs": outputs}
+
+def manifest_of(job: BatchJob, source_sha256: str, outputs: Sequence[Path]) -> dict:
+    """The manifest of ``job``: :func:`made_from` and the ``outputs`` written (relative to ``out``).
+    A recording is up to date when its stored manifest was made from the same and every output
+    it lists exists (:func:`up_to_date`)."""
+    return {"manifest": MANIFEST_VERSION, "source": job.src.name, "made_from": made_from(job, source_sha256),
+            "outputs": [p.relative_to(job.out).as_posix() for p in outputs]}
+
+
+def up_to_date(job: BatchJob, source_sha256: str, manifest: dict | None) -> bool:
+    """Whether ``manifest`` (the stored one, or None) says ``job``'s outputs are current: the same
+    layout version, made from the same (:func:`made_from`), and every output it lists exists."""
+    if manifest is None or manifest.get("manifest") != MANIFEST_VERSION:
+        return False
+    if manifest.get("made_from") != made_from(job, source_sha256):
+        return False
+    outputs = manifest.get("outputs")
+    return isinstance(outputs, list) and all(isinstance(p, str) and (job.out / p).is_file() for p in outputs)
 
 
 def manifest_path(out: Path, key: str) -> Path:
@@ -195,7 +210,7 @@ def _write_json_atomic(path: Path, doc: dict) -> None:
 def _is_ours(path: Path, source_sha256: str, previous: dict | None, out: Path) -> bool:
     """Whether an existing output ``path`` may be replaced: a manifest of this batch names it, or it is
     a recording crankpress derived from this very source (its provenance's ``source_sha256``)."""
-    if previous is not None and path.relative_to(out).as_posix() in previous.get("outputs", {}).values():
+    if previous is not None and path.relative_to(out).as_posix() in (previous.get("outputs") or []):
         return True
     from ..recording.reader import open_recording
 
@@ -228,7 +243,7 @@ def process_task(job: BatchJob) -> TaskResult:
     Exception
         Whatever reading or processing the file raised (a corrupt, truncated or foreign file).
     """
-    from .cycle_table import cycle_table, partition_path, write_partition
+    from .cycle_table import cycle_table, write_partition
     from .derived import sha256_of
     from .offline import process_file, refuse_unusable
 
@@ -236,30 +251,38 @@ def process_task(job: BatchJob) -> TaskResult:
     sha = sha256_of(job.src)
     mpath = manifest_path(job.out, job.key)
     previous = _read_manifest(mpath)
-    wanted = manifest_of(job, sha)
-    outputs = [job.derived, *([job.predicted] if job.predicted is not None else []), partition_path(job.out, job.key)]
-    if not job.force and previous == wanted and all(p.exists() for p in outputs):
+    if not job.force and up_to_date(job, sha, previous):
         return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb())
-    for p in outputs[:-1]:
-        if p.exists() and not _is_ours(p, sha, previous, job.out):
+    for p in (job.derived, job.predicted):
+        if p is not None and p.exists() and not _is_ours(p, sha, previous, job.out):
             raise BatchError(f"{p} exists and is not an output of crankpress batch for {job.src}; crankpress never "
                              "overwrites it: move it away, or choose another --out")
     mpath.unlink(missing_ok=True)
+    _remove_partition(job.out, job.key)
     job.derived.parent.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
     summary = process_file(job.src, job.derived, encoder=job.encoder, tooth_calibration=job.tooth_calibration,
                            engine=job.engine, engine_override=job.engine_override, overwrite=True,
-                           say=notes.append, warn=notes.append)
+                           only_its_calibration=True, say=notes.append, warn=notes.append)
     refusal = refuse_unusable(summary, job.src)
     if refusal is not None:
         raise BatchError(refusal.removeprefix("error: "))
     notes += [n for n in (summary.tdc_note, *(f"warning: {w}" for w in summary.warnings)) if n]
+    outputs = [job.derived]
     if job.model is not None and job.predicted is not None and job.predict is not None:
-        job.predict(job.model, job.derived, job.predicted, overwrite=True, warn=notes.append)
-    table = cycle_table(job.derived, recording=job.key, source_sha256=sha, predicted=job.predicted)
-    write_partition(table, job.out, job.key)
-    _write_json_atomic(mpath, wanted)
-    return TaskResult(job.key, job.src, "processed", time.perf_counter() - start, table.num_rows,
+        if summary.counts.get("CycleMetrics"):
+            job.predict(job.model, job.derived, job.predicted, overwrite=True, warn=notes.append)
+            outputs.append(job.predicted)
+        else:
+            notes.append("warning: no cycles (no pressure processed): nothing to predict")
+    rows = 0
+    if summary.counts.get("CycleMetrics"):  # a recording without pressure has kinematics only: no rows
+        table = cycle_table(job.derived, recording=job.key, source_sha256=sha,
+                            predicted=job.predicted if job.predicted in outputs else None)
+        outputs.append(write_partition(table, job.out, job.key))
+        rows = table.num_rows
+    _write_json_atomic(mpath, manifest_of(job, sha, outputs))
+    return TaskResult(job.key, job.src, "processed", time.perf_counter() - start, rows,
                       [n for n in notes if n.startswith("warning")], _peak_rss_mb())
 
 
@@ -331,7 +354,8 @@ def _client(address: str | None, n_workers: int | None, warm: Callable[[], objec
             stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}))
             cluster = stack.enter_context(LocalCluster(
                 n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=logging.CRITICAL,
+                dashboard_address=None, scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                silence_logs=logging.CRITICAL,
                 memory_limit=worker_memory_limit(n_workers)))
             client = stack.enter_context(Client(cluster))
         else:
@@ -393,7 +417,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         The output folder (created).
     encoder, tooth_calibration, engine, engine_override
         As ``crankpress process``'s options, the same for every recording (each recording takes the
-        calibration of its chain; the other is refused as ``process`` refuses it).
+        calibration of its chain and leaves out the other).
     model : Path, optional
         A model (``crankpress train``): every processed recording is predicted too (``predict``) and
         its table gets the ``reconstructed_*`` columns.
@@ -465,12 +489,24 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     summary = BatchSummary(scheduler=address or f"local:{n_workers}")
     with _client(address, n_workers, warm) as client:
         summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])
-        futures = {client.submit(process_task, job, key=f"crankpress-{job.key}-{os.urandom(4).hex()}",
-                                 pure=False, retries=0): job for job in jobs}
+        waiting = list(reversed(jobs))
+        futures: dict[Any, BatchJob] = {}
+        running = as_completed()
+
+        def submit() -> None:  # as many tasks in flight as the workers have threads, no more (see the docs)
+            slots = max(1, sum(client.nthreads().values()))
+            while waiting and running.count() < slots:
+                job = waiting.pop()
+                future = client.submit(process_task, job, key=f"crankpress-batch-{job.key}-{os.urandom(4).hex()}",
+                                       pure=False, retries=0)
+                futures[future] = job
+                running.add(future)
+
+        submit()
         shown = bar(len(jobs), "batch", "recordings", quiet=not progress)
         try:
-            for future in as_completed(futures):
-                job = futures[future]
+            for future in running:
+                job = futures.pop(future)
                 if future.status == "finished":
                     res: TaskResult = future.result()
                     if res.status == "skipped":
@@ -493,6 +529,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                 shown.set_postfix_str(f"done {len(summary.processed)}, skipped {len(summary.skipped)}, failed "
                                       f"{len(summary.failed)}, {done / minutes:.1f}/min", refresh=False)
                 shown.update(1)
+                submit()
         finally:
             shown.close()
     order = {p: i for i, p in enumerate(srcs)}
@@ -507,10 +544,14 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
 def _forget(job: BatchJob) -> None:
     """After ``job`` failed: its manifest and table partition removed (a stale partition would stay in
     the campaign table as if it were current; the recording is redone next time)."""
+    manifest_path(job.out, job.key).unlink(missing_ok=True)
+    _remove_partition(job.out, job.key)
+
+
+def _remove_partition(out: Path, key: str) -> None:
     from .cycle_table import partition_path
 
-    manifest_path(job.out, job.key).unlink(missing_ok=True)
-    part = partition_path(job.out, job.key)
+    part = partition_path(out, key)
     part.unlink(missing_ok=True)
     with contextlib.suppress(OSError):
         part.parent.rmdir()

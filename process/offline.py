@@ -346,7 +346,7 @@ class ProcessPlan:
 
 def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
                     tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
-                    engine_override: bool = False, progress: bool = False,
+                    engine_override: bool = False, progress: bool = False, only_its_calibration: bool = False,
                     say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessPlan:
     """Load and check everything :func:`process_file` processes ``src`` with, as ``crankpress process`` does.
 
@@ -370,6 +370,9 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         Use ``engine`` even where it contradicts the recording's own engine.
     progress : bool
         Progress bars (and the note that the TDC offset is being estimated).
+    only_its_calibration : bool
+        Leave out the calibration of the other chain instead of refusing it (a batch of encoder and
+        tooth-wheel recordings given both tables).
     say, warn : callable
         Each gets a line as soon as it is known: ``say`` the notes and warnings of ``process``'s
         stdout, ``warn`` the one of its stderr (the built-in default engine is used). Every line is
@@ -395,6 +398,9 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
     info = RecordingInfo.from_recording(rec)
     enc_path = Path(encoder) if encoder is not None else None
     tooth_path = Path(tooth_calibration) if tooth_calibration is not None else None
+    if only_its_calibration:
+        enc_path = enc_path if info.chain == "encoder" else None
+        tooth_path = tooth_path if info.chain == "teeth" else None
     check_calibration_options(info, encoder=enc_path, tooth_calibration=tooth_path)
     if override is not None and not engine_override:
         check_engine_against(override, info, f"--engine {engine}")
@@ -482,7 +488,7 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
 def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None = None,
                  tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
                  engine_override: bool = False, step_deg: float = 1.0, pegging_method: str = "auto",
-                 overwrite: bool = False, progress: bool = False,
+                 overwrite: bool = False, progress: bool = False, only_its_calibration: bool = False,
                  listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
                  say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessSummary:
     """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
@@ -499,7 +505,8 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     check_output(dst, inputs=inputs, overwrite=overwrite, what=OutputKind.RECORDING)
     if plan is None:
         plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
-                               engine_override=engine_override, progress=progress, say=say, warn=warn)
+                               engine_override=engine_override, progress=progress,
+                               only_its_calibration=only_its_calibration, say=say, warn=warn)
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
