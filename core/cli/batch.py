@@ -86,9 +86,9 @@ def expand_inputs(patterns: list[str], out: Path) -> list[Path]:
             matches = [Path(m) for m in sorted(glob.glob(pattern, recursive=True)) if Path(m).is_file()]
             matches = [m for m in matches if not m.resolve().is_relative_to(out_dir)]
             if not matches:
-                raise ValueError(f"{pattern}: no recording matches the pattern (outside --out {out}); check the "
-                                 "pattern (** matches folders at any depth; quote it so that the shell does not "
-                                 "expand it)")
+                raise ValueError(f"{pattern}: no recording matches the pattern outside --out {out} (** matches "
+                                 "folders at any depth); check the pattern, and quote it so that the shell does not "
+                                 "expand it")
             found.extend(matches)
             continue
         path = Path(pattern)

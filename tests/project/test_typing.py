@@ -14,6 +14,7 @@ import pytest
 ANNOTATED_MODULES = [
     "crankpress",
     "crankpress.cli",
+    "crankpress.cli.batch",
     "crankpress.cli.can_results",
     "crankpress.cli.model",
     "crankpress.cli.options",
@@ -76,6 +77,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.sim.testbed",
     "crankpress.process",
     "crankpress.process.angle_domain",
+    "crankpress.process.batch",
     "crankpress.process.calibration",
     "crankpress.process.can_results",
     "crankpress.process.cam",
