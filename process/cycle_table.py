@@ -13,6 +13,9 @@ as a string. With a ``crankpress predict`` output its figures join on (cycle, cy
 A campaign is a Parquet dataset partitioned by recording (hive layout),
 ``ROOT/cycles/recording=<key>/part-0.parquet`` (:func:`write_partition`), with the failures
 of a batch in ``ROOT/failures.parquet`` (:func:`write_failures`); :func:`read_campaign` reads it.
+
+:func:`trace_table` is the angle-domain traces in long form (one row per cycle x cylinder x crank
+angle); :func:`write_table` writes either table as one Parquet or CSV file (``crankpress export``).
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
 
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
            "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
-           "partition_path", "read_campaign", "FAILURES_NAME"]
+           "partition_path", "read_campaign", "FAILURES_NAME", "trace_table", "TRACE_COLUMNS", "TABLE_FORMATS",
+           "write_table", "missing_data"]
 
 #: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
 #: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
@@ -49,6 +53,12 @@ RECONSTRUCTED_PREFIX = "reconstructed_"
 KEY_FIELDS = ("cycle", "cylinder")
 #: The enumerations of integer fields (field metadata ``enum``).
 _ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {"flags": CycleFlag, "combustion": CombustionClass}
+#: The columns of :func:`trace_table`: name -> (type, unit).
+TRACE_COLUMNS = {"recording": (pa.string(), ""), "cycle": (pa.int64(), ""), "cylinder": (pa.int64(), ""),
+                 "theta_deg": (pa.float64(), "deg"), "pressure_bar": (pa.float64(), "bar"),
+                 "omega_rad_s": (pa.float64(), "rad/s"), "alpha_rad_s2": (pa.float64(), "rad/s^2")}
+#: The file formats of :func:`write_table` (their suffixes: :class:`~crankpress.recording.output.OutputKind`).
+TABLE_FORMATS = ("parquet", "csv")
 #: The failures table of a batch, beside ``cycles/``.
 FAILURES_NAME = "failures.parquet"
 _PART_NAME = "part-0.parquet"
@@ -111,13 +121,28 @@ def table_schema(*, predicted: bool = False) -> pa.Schema:
     return pa.schema(cols, metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
 
 
-def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict]:
+def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict, set[str]]:
+    """The CycleMetrics of ``topic`` in (cycle, cylinder) order, the metadata and the topics of ``path``."""
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
     rows = [b for _, _, b in rec.iter_messages([topic]) if isinstance(b, CycleMetrics)]
     rows.sort(key=lambda b: (b.cycle, b.cylinder))
-    return rows, rec.metadata
+    return rows, rec.metadata, {t.topic for t in rec.topics()}
+
+
+def missing_data(path: str | Path, topics: set[str], what: str, topic: str) -> str:
+    """The error of a recording ``path`` (with ``topics``) that has no ``topic`` (``what`` it holds):
+    a raw recording (process it first), a prediction (export its processed recording), or one
+    processed without cylinder pressure."""
+    head = f"{path}: no {what} (no {topic} messages)"
+    if PREDICTED_CYCLES_TOPIC in topics:
+        return (f"{head}; it is a `crankpress predict` output: export the processed recording it was made "
+                "from, with --prediction for its reconstructed figures")
+    if any(t.startswith("/derived/") for t in topics):
+        return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "
+                "recording); process a recording with pressure channels (`crankpress process`)")
+    return f"{head}; it is a raw recording: process it first (`crankpress process {Path(path).name}`)"
 
 
 def _number(value: object) -> float:
@@ -149,10 +174,9 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         ``derived`` has no ``/derived/cycles`` (a raw recording: process it first), or ``predicted``
         no ``/model/cycles``.
     """
-    rows, metadata = _read_metrics(derived, CYCLES_TOPIC)
+    rows, metadata, topics = _read_metrics(derived, CYCLES_TOPIC)
     if not rows:
-        raise ValueError(f"{derived}: no per-cycle figures (no {CYCLES_TOPIC} messages); process the recording "
-                         "first (`crankpress process`)")
+        raise ValueError(missing_data(derived, topics, "per-cycle figures", CYCLES_TOPIC))
     tp = metadata.get("test_point") or {}
     prov = metadata.get("provenance") or {}
     if source_sha256 is None:
@@ -167,7 +191,7 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     for name in names:
         columns[name] = [getattr(b, name) for b in rows]
     if predicted is not None:
-        pred_rows, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
+        pred_rows, _, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
         if not pred_rows:
             raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
                              "expected a `crankpress predict` output")
@@ -258,3 +282,88 @@ def read_campaign(root: str | Path) -> pa.Table:
 
     part = ds.partitioning(pa.schema([pa.field("recording", pa.string())]), flavor="hive")
     return ds.dataset(Path(root) / "cycles", format="parquet", partitioning=part).to_table()
+
+
+def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
+    """The angle-domain traces of a processed recording in long form: one row per cycle x indicated
+    cylinder x crank angle (:data:`TRACE_COLUMNS`), in cycle, cylinder and angle order.
+
+    ``theta_deg`` is the convention-frame crank angle of each sample, ``pressure_bar`` the cylinder's
+    pegged pressure (``/derived/pressure``), ``omega_rad_s`` and ``alpha_rad_s2`` the crank speed and
+    acceleration at that angle (``/derived/kinematics``; the same for every cylinder of a cycle): the
+    arrays of :func:`~crankpress.process.dataset.load_cycles` for the cycles it keeps, and also the
+    cycles it leaves out (clipped, without kinematics). Where the crank kinematics do not cover a sample
+    (an angle-domain import has none at all) they are NaN.
+
+    Raises
+    ------
+    ValueError
+        ``derived`` has no ``/derived/pressure`` (a raw recording, or one processed without pressure).
+    """
+    import numpy as np
+
+    from ..recording import blocks as B
+    from ..recording.reader import open_recording
+    from .dataset import _indicated, kinematics_on_grid
+
+    rec = open_recording(derived)
+    kin: list[B.Kinematics] = []
+    pressure: dict[int, B.CylinderPressure] = {}
+    metric_rows: dict[int, dict[int, B.CycleMetrics]] = {}
+    for _, _, b in rec.iter_messages(["/derived/kinematics", "/derived/pressure", CYCLES_TOPIC]):
+        if isinstance(b, B.Kinematics):
+            kin.append(b)
+        elif isinstance(b, B.CylinderPressure):
+            pressure[b.cycle] = b
+        elif isinstance(b, CycleMetrics):
+            metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
+    if not pressure:
+        raise ValueError(missing_data(derived, {t.topic for t in rec.topics()}, "cylinder pressures",
+                                      "/derived/pressure"))
+    blocks = [pressure[k] for k in sorted(pressure)]
+    step = blocks[0].step_deg
+    n, n_cyl = blocks[0].pressure_bar.shape
+    cylinders = _indicated((rec.metadata.get("provenance") or {}).get("indicated_cylinders"), metric_rows, n_cyl)
+    theta = np.stack([b.theta0_deg + step * np.arange(n) for b in blocks])  # (cycles, n)
+    p = np.stack([b.pressure_bar for b in blocks])  # (cycles, n, cylinders)
+    omega = np.full(theta.shape, np.nan)
+    alpha = np.full(theta.shape, np.nan)
+    if kin:
+        lo, w, a = kinematics_on_grid(kin, step)
+        for i, b in enumerate(blocks):
+            idx = int(round(b.theta0_deg / step)) - lo + np.arange(n)
+            ok = (idx >= 0) & (idx < w.shape[0])
+            omega[i, ok], alpha[i, ok] = w[idx[ok]], a[idx[ok]]
+    n_rows = theta.size * n_cyl
+    columns = {
+        "recording": pa.repeat(recording, n_rows),
+        "cycle": np.repeat(np.array([b.cycle for b in blocks], dtype=np.int64), n * n_cyl),
+        "cylinder": np.tile(np.repeat(np.array(cylinders, dtype=np.int64), n), len(blocks)),
+        "theta_deg": np.repeat(theta[:, None, :], n_cyl, axis=1).ravel(),
+        "pressure_bar": p.transpose(0, 2, 1).ravel(),
+        "omega_rad_s": np.repeat(omega[:, None, :], n_cyl, axis=1).ravel(),
+        "alpha_rad_s2": np.repeat(alpha[:, None, :], n_cyl, axis=1).ravel(),
+    }
+    schema = pa.schema([_field(name, kind, unit) for name, (kind, unit) in TRACE_COLUMNS.items()],
+                       metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+    return pa.Table.from_pydict(columns, schema=schema)
+
+
+def write_table(table: pa.Table, path: str | Path, *, fmt: str, inputs: Iterable[str | Path] = (),
+                overwrite: bool = False) -> Path:
+    """Write ``table`` as one file of format ``fmt`` (:data:`TABLE_FORMATS`: Parquet with its schema,
+    units and version; CSV with a header line, NaN as ``nan``, a missing value empty) at ``path``,
+    atomically and never over an input or, without ``overwrite``, an existing file."""
+    from ..recording.output import OutputKind, atomic_output
+
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"format {fmt!r}: expected one of {', '.join(TABLE_FORMATS)}")
+    what = OutputKind.PARQUET if fmt == "parquet" else OutputKind.CSV
+    with atomic_output(path, inputs=inputs, overwrite=overwrite, what=what) as tmp:
+        if fmt == "parquet":
+            pq.write_table(table, tmp)
+        else:
+            import pyarrow.csv as pcsv  # type: ignore[import-untyped]
+
+            pcsv.write_csv(table, tmp)
+    return Path(path)

@@ -182,16 +182,9 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
     n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
     cylinders = _indicated((metadata or {}).get("provenance", {}).get("indicated_cylinders"), metric_rows, n_cyl)
     column = {c: i for i, c in enumerate(cylinders)}
-    # kinematics into one array indexed by convention-frame grid index
     if kin:
-        idx = np.concatenate([np.round(((b.first_index + np.arange(len(b))) * b.step_deg + b.frame_offset_deg)
-                                       / step).astype(np.int64) for b in kin])
-        lo = int(idx.min())
-        size = int(idx.max()) - lo + 1
-        w = np.full(size, np.nan)
-        a = np.full(size, np.nan)
-        w[idx - lo] = np.concatenate([b.omega_rad_s for b in kin])
-        a[idx - lo] = np.concatenate([b.alpha_rad_s2 for b in kin])
+        lo, w, a = kinematics_on_grid(kin, step)
+        size = w.shape[0]
     rows = []
     for k in sorted(merged):
         m = merged[k]
@@ -233,6 +226,21 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         cylinders=cylinders,
         engine=engine,  # type: ignore[arg-type]  # None: __post_init__ parses it from the metadata
     )
+
+
+def kinematics_on_grid(kin: list[B.Kinematics], step_deg: float) -> tuple[int, np.ndarray, np.ndarray]:
+    """The kinematics blocks ``kin`` (at least one) in one pair of arrays indexed by convention-frame grid
+    index of step ``step_deg``: ``(lo, omega_rad_s, alpha_rad_s2)``, sample ``i`` at grid index ``lo + i``
+    (angle ``(lo + i) * step_deg``), NaN where no block has a sample."""
+    idx = np.concatenate([np.round(((b.first_index + np.arange(len(b))) * b.step_deg + b.frame_offset_deg)
+                                   / step_deg).astype(np.int64) for b in kin])
+    lo = int(idx.min())
+    size = int(idx.max()) - lo + 1
+    w = np.full(size, np.nan)
+    a = np.full(size, np.nan)
+    w[idx - lo] = np.concatenate([b.omega_rad_s for b in kin])
+    a[idx - lo] = np.concatenate([b.alpha_rad_s2 for b in kin])
+    return lo, w, a
 
 
 def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) -> tuple:

@@ -45,7 +45,7 @@ COMMAND_MODULES = {"demo": "demo.add_demo", "record": "record.add_record", "impo
                    "model-info": "model.add_model_info",
                    "study": "model.add_study", "view": "viewer.add_view", "plot": "plot.add_plot",
                    "warm": "warm.add_warm", "results-dbc": "can_results.add_results_dbc",
-                   "results-log": "can_results.add_results_log"}
+                   "results-log": "can_results.add_results_log", "export": "export.add_export"}
 
 
 def command_named(argv: Sequence[str]) -> str | None:
@@ -80,6 +80,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     from .can_results import COMMANDS as CAN_RESULTS
     from .demo import add_demo
     from .engine import COMMANDS as ENGINE
+    from .export import COMMANDS as EXPORT
     from .model import COMMANDS as MODEL
     from .plot import COMMANDS as PLOT
     from .process import COMMANDS as PROCESS
@@ -91,7 +92,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
     add_demo(sub)
     acquire = (add_record, add_import, add_info, add_recover, add_sim_config)
-    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT + CAN_RESULTS + (add_warm,):
+    for add in acquire + ENGINE + PROCESS + TDC + MODEL + VIZ + PLOT + CAN_RESULTS + (add_warm,) + EXPORT:
         add(sub)
     for name, command in sub.choices.items():
         command.set_defaults(command=name)

@@ -93,6 +93,9 @@ class OutputKind(enum.Enum):
     RESULTS = ("the demo's results", ".json")
     DBC = ("a CAN database", ".dbc")
     CAN_LOG = ("a CAN log", ".asc")
+    PARQUET = ("a Parquet table", ".parquet")
+    CSV = ("a CSV table", ".csv")
+    MDF4 = ("an MDF4 file", ".mf4")
 
     def __init__(self, words: str, suffix: str) -> None:
         self.words = words

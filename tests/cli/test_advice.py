@@ -26,7 +26,7 @@ OPTION = re.compile(r"(?<![\w-])(--[a-z][a-z0-9-]*)")
 _sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
 COMMANDS = dict(_sub.choices)
 WRITERS = ("record", "import", "recover", "sim-config", "engine-config", "calibrate", "process", "tdc", "train",
-           "predict", "view", "study", "plot")
+           "predict", "view", "study", "plot", "export")
 CHECKED_ENGINE = ("process", "tdc", "train", "evaluate", "predict")
 VIEWERS = ("record", "process", "train", "predict", "view", "demo")
 #: (file, advised option) -> the commands that can print it ("crankpress": the top-level parser).
@@ -45,6 +45,9 @@ PRINTED_BY = {
     ("core/cli/can_results.py", "--results-can"): ("record",),
     ("core/cli/engine.py", "--engine"): CHECKED_ENGINE,
     ("core/cli/engine.py", "--engine-override"): CHECKED_ENGINE,
+    ("core/cli/export.py", "--format"): ("export",),
+    ("core/cli/export.py", "--prediction"): ("export",),
+    ("core/cli/export.py", "--what"): ("export",),
     ("core/cli/model.py", "--default"): ("train",),
     ("core/cli/model.py", "--hidden"): ("train",),
     ("core/cli/model.py", "--schedule"): ("train",),
@@ -60,6 +63,7 @@ PRINTED_BY = {
     ("core/recording/output.py", "--overwrite"): WRITERS,
     ("model/predict.py", "--max-band-pct"): ("predict",),
     ("process/calibration.py", "--encoder"): ("process",),
+    ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
     ("process/tdc.py", "--fired"): ("tdc",),
     ("viz/stream.py", "--viewer"): VIEWERS,

@@ -19,6 +19,7 @@ ANNOTATED_MODULES = [
     "crankpress.cli.options",
     "crankpress.cli.plot",
     "crankpress.cli.engine",
+    "crankpress.cli.export",
     "crankpress.cli.process",
     "crankpress.cli.record",
     "crankpress.cli.recordings",

@@ -1,0 +1,96 @@
+"""``crankpress export``: a recording in the formats of the field's tools: MDF4 (asammdf,
+:mod:`crankpress.process.mdf_export`), and a processed recording's per-cycle table or its
+angle-domain traces as Parquet or CSV (:mod:`crankpress.process.cycle_table`).
+
+One call writes one file: ``--what cycles`` (default) or ``--what traces`` for Parquet and CSV;
+an MDF4 file holds the whole recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .options import add_command, add_input, add_output, add_overwrite, output_or_default
+
+#: ``--format`` choices.
+FORMATS = ("parquet", "csv", "mdf4")
+#: ``--what`` choices of Parquet and CSV, and the default name's tag of each
+#: (``x_processed.mcap`` -> ``x_processed_cycles.parquet``).
+WHAT_TAGS = {"cycles": "_cycles", "traces": "_traces"}
+
+
+def add_export(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "export", run_export,
+        help="write a recording as MDF4, or a processed recording's per-cycle table or traces as Parquet or CSV",
+        description=(
+            "Write a recording in a format the test bed's tools read. --format parquet or csv: a "
+            "processed recording's per-cycle table (--what cycles: one row per cycle and cylinder, "
+            "every figure of /derived/cycles, the operating point and the source's SHA-256; with "
+            "--prediction the reconstructed figures beside the measured) or its angle-domain traces "
+            "in long form (--what traces: one row per cycle, cylinder and crank angle: theta_deg, "
+            "pressure_bar, omega_rad_s, alpha_rad_s2; speed and acceleration NaN where the recording "
+            "has no crank kinematics, as an angle-domain import). --format mdf4: the whole recording "
+            "(raw channels on a time master, derived traces on an angle master, the per-cycle "
+            "figures, the metadata), for asammdf, CANape, INCA. The columns: docs/batch.md."
+        ),
+        epilog=(
+            "examples:\n"
+            "  crankpress export recordings/nominal_processed.mcap -o nominal_cycles.parquet\n"
+            "  crankpress export run_processed.mcap --format csv --what traces -o run_traces.csv\n"
+            "  crankpress export run_processed.mcap --prediction run_pred.mcap -o run_cycles.parquet\n"
+            "  crankpress export run_processed.mcap --format mdf4 -o run.mf4"
+        ),
+    )
+    add_input(p, "file", expects="a .mcap recording (processed, for parquet and csv)",
+              help="recording (.mcap; processed by `crankpress process` for parquet and csv)")
+    p.add_argument("--format", choices=FORMATS, default="parquet", help="file format (default parquet)")
+    p.add_argument("--what", choices=tuple(WHAT_TAGS), default=None,
+                   help="parquet and csv: the per-cycle table (cycles, the default) or the traces in long form")
+    add_input(p, "--prediction", expects="a `crankpress predict` output (.mcap)", default=None, metavar="PRED",
+              help="parquet and csv, --what cycles: a `crankpress predict` output of FILE; its figures join "
+                   "as reconstructed_<figure>")
+    add_output(p, "output file (default: beside the input, x_processed.mcap -> x_processed_cycles.parquet, "
+                  "x_processed_traces.csv with --what traces, x_processed.mf4)")
+    add_overwrite(p)
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from ..recording.output import OutputKind
+
+    if args.format == "mdf4":
+        for flag, value in (("--what", args.what), ("--prediction", args.prediction)):
+            if value is not None:
+                raise ValueError(f"{flag}: an MDF4 file holds the whole recording (its traces, figures and "
+                                 f"metadata); leave {flag} out, or choose --format parquet or csv")
+        out = output_or_default(args, args.file, OutputKind.MDF4)
+        from ..process.mdf_export import export_mdf4  # type: ignore[import-not-found,unused-ignore]
+
+        print(export_mdf4(args.file, out, overwrite=args.overwrite))
+        return 0
+    what = args.what or "cycles"
+    if args.prediction is not None and what != "cycles":
+        raise ValueError("--prediction: the reconstructed figures join the per-cycle table; leave it out with "
+                         "--what traces")
+    kind = OutputKind.PARQUET if args.format == "parquet" else OutputKind.CSV
+    out = output_or_default(args, args.file, kind, WHAT_TAGS[what])
+    from ..recording.output import check_output
+
+    inputs = tuple(p for p in (args.file, args.prediction) if p is not None)
+    check_output(out, inputs=inputs, overwrite=args.overwrite, what=kind)  # before reading a large file
+    from ..process.cycle_table import cycle_table, recording_key, trace_table, write_table
+
+    name = recording_key(Path(args.file), Path(args.file).parent)
+    if what == "cycles":
+        table = cycle_table(args.file, recording=name, predicted=args.prediction)
+        rows = "cycle x cylinder"
+    else:
+        table = trace_table(args.file, recording=name)
+        rows = "cycle x cylinder x crank angle"
+    write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
+    print(f"wrote {out}: {table.num_rows} rows ({rows}), {table.num_columns} columns")
+    return 0
+
+
+COMMANDS = (add_export,)

@@ -1,0 +1,223 @@
+"""`crankpress export --format parquet|csv`: the per-cycle table and the angle-domain traces read back
+through pyarrow equal the MCAP's CycleMetrics and the CycleSet's arrays bit for bit, on the default
+engine and a four-cylinder with a cylinder not indicated; a 60-2 tooth-wheel recording (its kinematics
+on the tooth angles) and an angle-domain import (no kinematics: speed and acceleration NaN); the
+refusals (a raw file, a file processed without pressure, an existing output, the output being the
+input); the parser imports no pyarrow."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pcsv
+import pyarrow.parquet as pq
+import pytest
+from helpers.own_data_files import angle_csv, doc_files
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
+from crankpress.process.cycle_table import table_schema
+from crankpress.process.dataset import load_cycles
+from crankpress.process.derived import sha256_of
+from crankpress.process.offline import process_recording
+from crankpress.recording import blocks as B
+from crankpress.recording.reader import open_recording
+
+ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
+           "conrod_m": 0.1375, "compression_ratio": 10.5}
+CASES = ("default", "e4", "teeth", "angle")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """case -> processed recording; "raw": a raw one, "nopressure": a CAN tooth log processed (kinematics only)."""
+    d = tmp_path_factory.mktemp("export")
+    out = {}
+    record(SimTestBed(speed_rpm=2200, load_nm=15, cycles=8, seed=4), d / "default.mcap", progress=False)
+    cfg4 = SimConfig().replace(engine=ENGINE4, adc={"channels": ("p_cyl1", "p_cyl3", "p_cyl4", "p_man")})
+    record(SimTestBed(config=cfg4, speed_rpm=1300, load_nm=30, cycles=8, seed=6), d / "e4.mcap", progress=False)
+    for name in ("default", "e4"):
+        process_recording(d / f"{name}.mcap", d / f"{name}_processed.mcap", progress=False)
+        out[name] = d / f"{name}_processed.mcap"
+    assert main(["record", "--source", "sim-teeth", "--crank-wheel", "60-2", "--rpm", "2800", "--load", "20",
+                 "--cycles", "8", "-o", str(d / "teeth.mcap"), "-q"]) == 0
+    assert main(["record", "--source", "sim-teeth", "--can", "--crank-wheel", "60-2", "--cycles", "6",
+                 "-o", str(d / "can.mcap"), "-q"]) == 0
+    angle_csv(d / "angle.csv")
+    (d / "angle.toml").write_text(doc_files()["angle.toml"])
+    assert main(["import", str(d / "angle.csv"), "--map", str(d / "angle.toml"), "-o", str(d / "angle.mcap"),
+                 "-q"]) == 0
+    for name, raw in (("teeth", "teeth"), ("angle", "angle"), ("nopressure", "can")):
+        assert main(["process", str(d / f"{raw}.mcap"), "-o", str(d / f"{name}_processed.mcap"), "-q"]) == 0
+        out[name] = d / f"{name}_processed.mcap"
+    out["raw"] = d / "default.mcap"
+    return out
+
+
+def bits(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).view(np.int64)
+
+
+def read_back(path: Path, schema: pa.Schema) -> pa.Table:
+    """A Parquet file, or a CSV file with the column types of ``schema`` (``nan`` a float NaN, not a null)."""
+    if path.suffix == ".parquet":
+        return pq.read_table(path)
+    opts = pcsv.ConvertOptions(column_types=schema, null_values=[""], strings_can_be_null=True)
+    return pcsv.read_csv(path, convert_options=opts)
+
+
+def cycle_blocks(path: Path) -> list[B.CycleMetrics]:
+    rows = [b for _, _, b in open_recording(path).iter_messages(["/derived/cycles"]) if isinstance(b, B.CycleMetrics)]
+    return sorted(rows, key=lambda b: (b.cycle, b.cylinder))
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+@pytest.mark.parametrize("case", CASES)
+def test_cycles_round_trip_bit_for_bit(files, tmp_path, case, fmt, capsys):
+    out = tmp_path / f"cycles.{fmt}"
+    assert main(["export", str(files[case]), "--format", fmt, "-o", str(out)]) == 0
+    blocks = cycle_blocks(files[case])
+    assert f"wrote {out}: {len(blocks)} rows (cycle x cylinder)" in capsys.readouterr().out
+    table = read_back(out, table_schema())
+    assert table.num_rows == len(blocks) > 0
+    for f in fields(B.CycleMetrics):
+        col, expected = table.column(f.name), [getattr(b, f.name) for b in blocks]
+        if f.type in ("float", float):
+            np.testing.assert_array_equal(bits(col.to_numpy()), bits(expected), err_msg=f"{case} {f.name}")
+        else:
+            assert col.to_pylist() == expected, f"{case} {f.name}"
+    assert set(table.column("recording").to_pylist()) == {files[case].stem}
+    assert table.column("source_sha256")[0].as_py() == open_recording(files[case]).metadata["provenance"][
+        "source_sha256"]
+
+
+def test_cycles_carry_the_operating_point_and_the_source(files, tmp_path):
+    out = tmp_path / "e4.parquet"
+    assert main(["export", str(files["e4"]), "-o", str(out)]) == 0
+    t = pq.read_table(out)
+    assert set(t.column("speed_rpm").to_pylist()) == {1300.0} and set(t.column("load_nm").to_pylist()) == {30.0}
+    assert set(t.column("source_sha256").to_pylist()) == {sha256_of(files["raw"].with_name("e4.mcap"))}
+    assert sorted(set(t.column("cylinder").to_pylist())) == [1, 3, 4]  # cylinder 2 is not indicated
+    assert t.schema.metadata[b"crankpress.cycle_table_version"] == b"1"
+    assert t.schema.field("imep_net_bar").metadata[b"unit"] == b"bar"
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+@pytest.mark.parametrize("case", ["default", "e4"])
+def test_traces_equal_the_cycle_set(files, tmp_path, case, fmt):
+    out = tmp_path / f"traces.{fmt}"
+    assert main(["export", str(files[case]), "--format", fmt, "--what", "traces", "-o", str(out)]) == 0
+    t = read_back(out, _trace_schema())
+    assert t.column_names == ["recording", "cycle", "cylinder", "theta_deg", "pressure_bar", "omega_rad_s",
+                              "alpha_rad_s2"]
+    cs = load_cycles(files[case])
+    n = cs.theta_deg.shape[1]
+    cyc = t.column("cycle").to_numpy()
+    cyl = t.column("cylinder").to_numpy()
+    assert sorted(set(cyl.tolist())) == list(cs.cylinders)
+    checked = 0
+    for i, k in enumerate(cs.cycles):
+        for j, c in enumerate(cs.cylinders):
+            sel = np.flatnonzero((cyc == k) & (cyl == c))
+            assert sel.size == n
+            for name, expected in (("theta_deg", cs.theta_deg[i]), ("pressure_bar", cs.pressure_bar[i, :, j]),
+                                   ("omega_rad_s", cs.omega_rad_s[i]), ("alpha_rad_s2", cs.alpha_rad_s2[i])):
+                got = t.column(name).to_numpy()[sel]
+                np.testing.assert_array_equal(bits(got), bits(expected), err_msg=f"{case} {k} {c} {name}")
+            checked += 1
+    assert checked >= 3 * len(cs.cylinders)
+
+
+def _trace_schema() -> pa.Schema:
+    from crankpress.process.cycle_table import TRACE_COLUMNS
+
+    return pa.schema([(name, kind) for name, (kind, _) in TRACE_COLUMNS.items()])
+
+
+def test_tooth_wheel_traces_have_the_kinematics_on_the_tooth_grid(files, tmp_path):
+    """A 60-2 wheel's kinematics are on a 6 deg grid, the pressure on 1 deg: the speed and acceleration
+    at each tooth angle, NaN between (load_cycles keeps no cycle of such a file)."""
+    out = tmp_path / "teeth_traces.parquet"
+    assert main(["export", str(files["teeth"]), "--what", "traces", "-o", str(out)]) == 0
+    t = pq.read_table(out).to_pandas()
+    rec = open_recording(files["teeth"])
+    pressure = sorted((b for _, _, b in rec.iter_messages(["/derived/pressure"])), key=lambda b: b.cycle)
+    np.testing.assert_array_equal(bits(t["pressure_bar"]),
+                                  bits(np.concatenate([b.pressure_bar.T.ravel() for b in pressure])))
+    kin = {}
+    for _, _, b in rec.iter_messages(["/derived/kinematics"]):
+        for i in range(len(b)):
+            kin[round((b.first_index + i) * b.step_deg + b.frame_offset_deg, 6)] = (b.omega_rad_s[i],
+                                                                                  b.alpha_rad_s2[i])
+    known = t[np.isfinite(t["omega_rad_s"])]
+    assert len(known) >= len(t) // 6 * 0.9
+    expected = np.array([kin[round(th, 6)] for th in known["theta_deg"]])
+    np.testing.assert_array_equal(bits(known[["omega_rad_s", "alpha_rad_s2"]].to_numpy()), bits(expected))
+    between = t[~np.isfinite(t["omega_rad_s"])]
+    assert not any(round(th, 6) in kin for th in between["theta_deg"])
+
+
+def test_angle_domain_traces_have_no_kinematics(files, tmp_path):
+    out = tmp_path / "angle_traces.parquet"
+    assert main(["export", str(files["angle"]), "--what", "traces", "-o", str(out)]) == 0
+    t = pq.read_table(out)
+    pressure = sorted((b for _, _, b in open_recording(files["angle"]).iter_messages(["/derived/pressure"])),
+                      key=lambda b: b.cycle)
+    n, n_cyl = pressure[0].pressure_bar.shape
+    assert t.num_rows == len(pressure) * n * n_cyl
+    expected = np.concatenate([b.pressure_bar.T.ravel() for b in pressure])
+    np.testing.assert_array_equal(bits(t.column("pressure_bar").to_numpy()), bits(expected))
+    assert np.isnan(t.column("omega_rad_s").to_numpy()).all() and np.isnan(t.column("alpha_rad_s2").to_numpy()).all()
+
+
+def test_default_outputs_beside_the_input(files, tmp_path, capsys):
+    src = tmp_path / "run_processed.mcap"
+    src.write_bytes(files["default"].read_bytes())
+    assert main(["export", str(src)]) == 0
+    assert main(["export", str(src), "--format", "csv", "--what", "traces"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run_processed.mcap", "run_processed_cycles.parquet",
+                                                          "run_processed_traces.csv"]
+
+
+def test_refusals(files, tmp_path, capsys):
+    assert main(["export", str(files["raw"]), "-o", str(tmp_path / "x.parquet")]) == 2
+    assert "it is a raw recording: process it first (`crankpress process default.mcap`)" in capsys.readouterr().err
+    assert main(["export", str(files["raw"]), "--what", "traces", "-o", str(tmp_path / "x.parquet")]) == 2
+    assert "no cylinder pressures" in capsys.readouterr().err
+    assert main(["export", str(files["nopressure"]), "-o", str(tmp_path / "x.csv"), "--format", "csv"]) == 2
+    assert "processed without cylinder pressure" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written, no temporary file left
+    out = tmp_path / "c.parquet"
+    out.write_bytes(b"keep")
+    assert main(["export", str(files["default"]), "-o", str(out)]) == 2
+    assert "exists; crankpress never overwrites a Parquet table" in capsys.readouterr().err
+    assert out.read_bytes() == b"keep"
+    assert main(["export", str(files["default"]), "-o", str(out), "--overwrite"]) == 0
+    assert pq.read_table(out).num_rows == len(cycle_blocks(files["default"]))
+    before = files["default"].read_bytes()
+    for extra in ([], ["--overwrite"]):
+        assert main(["export", str(files["default"]), "-o", str(files["default"]), *extra]) == 2
+        assert "is the input" in capsys.readouterr().err
+    assert files["default"].read_bytes() == before
+    assert main(["export", str(files["default"]), "--format", "mdf4", "--what", "traces",
+                 "-o", str(tmp_path / "x.mf4")]) == 2
+    assert "--what: an MDF4 file holds the whole recording" in capsys.readouterr().err
+    assert main(["export", str(files["default"]), "--what", "traces", "--prediction", str(files["default"]),
+                 "-o", str(tmp_path / "y.parquet")]) == 2
+    assert "--prediction: the reconstructed figures join the per-cycle table" in capsys.readouterr().err
+
+
+def test_the_parser_imports_no_pyarrow_or_pandas():
+    code = ("import sys; from crankpress.cli import build_parser; build_parser('export').parse_args(['export', 'x']);"
+            "print(sorted(m for m in ('pyarrow', 'pandas', 'asammdf', 'numba', 'numpy') if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": ""})
+    assert res.stdout.strip() == "[]"
