@@ -276,12 +276,17 @@ def write_failures(rows: Iterable[tuple[str | Path, str] | tuple[str | Path, str
 
 
 def read_campaign(root: str | Path) -> pa.Table:
-    """Every recording's rows of the campaign at ``root`` (:func:`write_partition`), ``recording``
-    as a string column (also for names that look like numbers)."""
+    """Every recording's rows of the campaign at ``root`` (:func:`write_partition`): ``recording`` a
+    string column (also for names that look like numbers), the columns of every partition (a
+    recording without a prediction has its ``reconstructed_*`` columns null)."""
     import pyarrow.dataset as ds  # type: ignore[import-untyped]
 
-    part = ds.partitioning(pa.schema([pa.field("recording", pa.string())]), flavor="hive")
-    return ds.dataset(Path(root) / "cycles", format="parquet", partitioning=part).to_table()
+    folder = Path(root) / "cycles"
+    part_schema = pa.schema([pa.field("recording", pa.string())])
+    part = ds.partitioning(part_schema, flavor="hive")
+    found = ds.dataset(folder, format="parquet", partitioning=part)
+    schema = pa.unify_schemas([f.physical_schema for f in found.get_fragments()] + [part_schema])
+    return ds.dataset(folder, format="parquet", partitioning=part, schema=schema).to_table()
 
 
 def trace_table(derived: str | Path, *, recording: str) -> pa.Table:

@@ -14,6 +14,7 @@ from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
@@ -221,3 +222,33 @@ def test_the_parser_imports_no_pyarrow_or_pandas():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": ""})
     assert res.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_a_prediction_joins_as_reconstructed_columns(tmp_path, capsys):
+    """`export --prediction`: the reconstruction's CycleMetrics beside the measured, on (cycle, cylinder)."""
+    record(SimTestBed(speed_rpm=1700, load_nm=12, cycles=26, seed=9), tmp_path / "run.mcap", progress=False)
+    process_recording(tmp_path / "run.mcap", tmp_path / "p.mcap", progress=False)
+    assert main(["train", str(tmp_path / "p.mcap"), "-o", str(tmp_path / "m"), "--epochs", "1", "--train-cycles",
+                 "10", "--val-cycles", "8", "--gap", "0", "--no-baselines", "--inputs", "alpha_synth", "-q"]) == 0
+    assert main(["predict", "--model", str(tmp_path / "m.json"), str(tmp_path / "p.mcap"),
+                 "-o", str(tmp_path / "pred.mcap")]) == 0
+    out = tmp_path / "c.parquet"
+    assert main(["export", str(tmp_path / "p.mcap"), "--prediction", str(tmp_path / "pred.mcap"), "-o", str(out)]) == 0
+    df = pq.read_table(out).to_pandas().set_index(["cycle", "cylinder"])
+    predicted = {(b.cycle, b.cylinder): b for _, _, b in open_recording(tmp_path / "pred.mcap").iter_messages(
+        ["/model/cycles"]) if isinstance(b, B.CycleMetrics)}
+    assert 0 < len(predicted) <= len(df)
+    names = [f.name for f in fields(B.CycleMetrics) if f.name not in ("cycle", "cylinder")]
+    assert [c for c in df.columns if c.startswith("reconstructed_")] == [f"reconstructed_{n}" for n in names]
+    for key, row in df.iterrows():
+        b = predicted.get(key)
+        if b is None:
+            assert np.isnan(row["reconstructed_pmax_bar"]) and pd.isna(row["reconstructed_source"])
+            continue
+        for n in names:
+            if isinstance(getattr(b, n), float):
+                assert bits(row[f"reconstructed_{n}"]) == bits(getattr(b, n)), (key, n)
+            else:
+                assert row[f"reconstructed_{n}"] == getattr(b, n), (key, n)
+    assert (df["reconstructed_pmax_bar"] != df["pmax_bar"]).any()  # measured and reconstructed side by side

@@ -5,7 +5,7 @@ pandas; the partition names of a batch."""
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from crankpress.process.derived import sha256_of
 from crankpress.process.offline import process_recording
 from crankpress.recording.blocks import CycleMetrics
 from crankpress.recording.reader import open_recording
+from crankpress.recording.recorder import Recorder
 
 #: A four-cylinder (firing order 1-3-4-2) of other geometry than the simulator's default.
 ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
@@ -182,3 +183,40 @@ def test_recording_key(tmp_path):
 def test_a_raw_recording_is_refused_with_what_to_do(runs):
     with pytest.raises(ValueError, match=r"c3\.mcap: no per-cycle figures .*crankpress process"):
         cycle_table(runs["c3"][0], recording="c3")
+
+
+def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
+    """Reconstructed figures of some cylinder cycles (a prediction file's /model/cycles): joined where they
+    exist, NaN (floats) or null (integers, strings) elsewhere."""
+    derived = runs["e4"][1]
+    blocks = blocks_of(derived)
+    chosen = blocks[1::2]
+    pred = tmp_path / "pred.mcap"
+    with Recorder(pred, {"prediction": {"model": "m.json"}}) as rec:
+        for b in chosen:
+            rec.write(replace(b, pmax_bar=b.pmax_bar + 1.0, source="RAGD", flags=4, pmax_band_bar=0.5),
+                      "/model/cycles")
+    t = cycle_table(derived, recording="e4", predicted=pred)
+    assert t.column_names[-1] == "reconstructed_" + fields(CycleMetrics)[-1].name
+    assert t.schema.field("reconstructed_pmax_bar").metadata[b"unit"] == b"bar"
+    df = t.to_pandas().set_index(["cycle", "cylinder"])
+    want = {(b.cycle, b.cylinder): b for b in chosen}
+    for key, row in df.iterrows():
+        if key in want:
+            assert bits(row["reconstructed_pmax_bar"]) == bits(want[key].pmax_bar + 1.0)
+            assert (row["reconstructed_source"], row["reconstructed_flags"], row["reconstructed_pmax_band_bar"]) \
+                == ("RAGD", 4, 0.5)
+            assert bits(row["reconstructed_mfb50_deg"]) == bits(want[key].mfb50_deg)
+        else:
+            assert np.isnan(row["reconstructed_pmax_bar"]) and pd.isna(row["reconstructed_source"])
+            assert pd.isna(row["reconstructed_flags"])
+    assert t.column("reconstructed_flags").null_count == len(blocks) - len(chosen)
+    with pytest.raises(ValueError, match=r"no reconstructed cycles .*`crankpress predict` output"):
+        cycle_table(derived, recording="e4", predicted=derived)
+    # a campaign of recordings with and without a prediction: every column, null where not predicted
+    write_partition(cycle_table(runs["c3"][1], recording="c3"), tmp_path / "campaign", "c3")
+    write_partition(t, tmp_path / "campaign", "e4")
+    campaign = read_campaign(tmp_path / "campaign").to_pandas()
+    assert set(t.column_names) <= set(campaign.columns)
+    assert campaign.loc[campaign["recording"] == "c3", "reconstructed_pmax_bar"].isna().all()
+    assert campaign.loc[campaign["recording"] == "e4", "reconstructed_pmax_bar"].notna().sum() == len(chosen)
