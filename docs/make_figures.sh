@@ -40,3 +40,5 @@ plot $R/nominal_processed.mcap --what dp-dtheta --cycle 20 -o $IMG/dp_dtheta.png
 plot $R/nominal_processed.mcap --what scatter -o $IMG/scatter.png
 # cycle 180: one the model neither trained nor validated on (docs/tutorial.md, section 4)
 plot $R/nominal_pred.mcap --what reconstruction --cycle 180 -o $IMG/reconstruction.png
+# the campaign table's example (docs/batch.md, "The campaign table") on a simulated campaign
+${PYTHON:-.venv/bin/python} docs/campaign_figure.py -o $IMG/campaign_pmax_mfb50.png

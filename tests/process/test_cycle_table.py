@@ -5,6 +5,7 @@ pandas; the partition names of a batch."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from crankpress.recording.blocks import CycleMetrics
 from crankpress.recording.reader import open_recording
 from crankpress.recording.recorder import Recorder
 
+ROOT = Path(__file__).resolve().parents[2]
 #: A four-cylinder (firing order 1-3-4-2) of other geometry than the simulator's default.
 ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
            "conrod_m": 0.1375, "compression_ratio": 10.5}
@@ -220,3 +222,19 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     assert set(t.column_names) <= set(campaign.columns)
     assert campaign.loc[campaign["recording"] == "c3", "reconstructed_pmax_bar"].isna().all()
     assert campaign.loc[campaign["recording"] == "e4", "reconstructed_pmax_bar"].notna().sum() == len(chosen)
+
+
+def test_the_docs_pandas_example_reads_a_campaign(runs, tmp_path, capsys):
+    """docs/batch.md's example, as docs/campaign_figure.py runs it, on a campaign of two engines."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("campaign_figure", ROOT / "docs" / "campaign_figure.py")
+    figure = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figure)
+    for name in CASES:
+        write_partition(cycle_table(runs[name][1], recording=name), tmp_path / "results", name)
+    png = figure.run_example(tmp_path)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = capsys.readouterr().out
+    for rpm, nm in ((1500, 12), (2600, 25)):  # one line of means and deviations per operating point
+        assert re.search(rf"^{rpm}\.0\s+{nm}\.0\s+\d", summary, re.M), summary
