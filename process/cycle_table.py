@@ -172,7 +172,7 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     ------
     ValueError
         ``derived`` has no ``/derived/cycles`` (a raw recording: process it first), or ``predicted``
-        no ``/model/cycles``.
+        no ``/model/cycles`` or none of its cycles.
     """
     rows, metadata, topics = _read_metrics(derived, CYCLES_TOPIC)
     if not rows:
@@ -197,6 +197,9 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
                              "expected a `crankpress predict` output")
         by_key = {(b.cycle, b.cylinder): b for b in pred_rows}
         matched = [by_key.get((b.cycle, b.cylinder)) for b in rows]
+        if not any(matched):
+            raise ValueError(f"{predicted}: no cycle and cylinder in common with {derived}; give the "
+                             "`crankpress predict` output of this processed recording")
         for name in names:
             if name in KEY_FIELDS:
                 continue

@@ -94,6 +94,9 @@ def _argv(command: str, kind: str, d, out):
     if command == "results-dbc":
         bad = _bad(d, kind, ".dbc", model)
         return [command, "-o", str(bad)], bad
+    if command == "export":
+        bad = _bad(d, kind, ".mcap", model)
+        return ["export", str(bad), "-o", str(d / "cycles.parquet")], bad
     if command == "results-log":
         bad = _bad(d, kind, ".mcap", model)
         return ["results-log", str(bad), "-o", str(d / "results.asc")], bad

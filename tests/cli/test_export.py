@@ -2,8 +2,8 @@
 through pyarrow equal the MCAP's CycleMetrics and the CycleSet's arrays bit for bit, on the default
 engine and a four-cylinder with a cylinder not indicated; a 60-2 tooth-wheel recording (its kinematics
 on the tooth angles) and an angle-domain import (no kinematics: speed and acceleration NaN); the
-refusals (a raw file, a file processed without pressure, an existing output, the output being the
-input); the parser imports no pyarrow."""
+refusals (a raw file, a file processed without pressure, a truncated and a corrupt file, an existing
+output, the output being the input); the parser imports no pyarrow."""
 
 from __future__ import annotations
 
@@ -208,6 +208,14 @@ def test_refusals(files, tmp_path, capsys):
         assert main(["export", str(files["default"]), "-o", str(files["default"]), *extra]) == 2
         assert "is the input" in capsys.readouterr().err
     assert files["default"].read_bytes() == before
+    cut, junk = tmp_path / "cut.mcap", tmp_path / "junk.mcap"
+    cut.write_bytes(files["default"].read_bytes()[:60_000])
+    junk.write_bytes(b"not a recording at all")
+    for bad, said in ((cut, "the recording was cut off before it was finished"), (junk, "not an MCAP file")):
+        for what in ("cycles", "traces"):
+            assert main(["export", str(bad), "--what", what, "-o", str(tmp_path / "z.parquet")]) == 2
+            assert f"{bad}: {said}" in capsys.readouterr().err
+    assert not (tmp_path / "z.parquet").exists()
     assert main(["export", str(files["default"]), "--format", "mdf4", "--what", "traces",
                  "-o", str(tmp_path / "x.mf4")]) == 2
     assert "--what: an MDF4 file holds the whole recording" in capsys.readouterr().err

@@ -1,6 +1,6 @@
 """The per-cycle result table (process/cycle_table.py): every CycleMetrics field as a typed column,
 bit for bit the blocks of the MCAP and the figures of load_cycles, on a three-cylinder study engine and a
-four-cylinder engine with one cylinder not indicated; the campaign's hive layout read back by pyarrow and
+four-cylinder engine with one cylinder not indicated, and a single cylinder; the campaign's hive layout read back by pyarrow and
 pandas; the partition names of a batch."""
 
 from __future__ import annotations
@@ -41,11 +41,16 @@ ROOT = Path(__file__).resolve().parents[2]
 #: A four-cylinder (firing order 1-3-4-2) of other geometry than the simulator's default.
 ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
            "conrod_m": 0.1375, "compression_ratio": 10.5}
+#: A single cylinder.
+ENGINE1 = {"n_cylinders": 1, "firing_tdc_deg": (0.0,), "bore_m": 0.09, "stroke_m": 0.1, "conrod_m": 0.16,
+           "compression_ratio": 11.0}
 #: name -> (SimConfig, speed_rpm, load_nm, the indicated cylinders)
 CASES = {
     "c3": (sim_config("c").replace(adc={"channels": ("p_cyl1", "p_cyl3", "p_man")}), 1500.0, 12.0, (1, 3)),
     "e4": (SimConfig().replace(engine=ENGINE4, adc={"channels": ("p_cyl1", "p_cyl2", "p_cyl4", "p_man")}),
            2600.0, 25.0, (1, 2, 4)),
+    "e1": (SimConfig().replace(engine=ENGINE1, adc={"channels": ("p_cyl1", "p_man")}, crank_train={"j0_kg_m2": 0.2}),
+           1800.0, 8.0, (1,)),
 }
 
 
@@ -134,8 +139,8 @@ def test_a_campaign_reads_back_with_pyarrow_and_pandas(runs, tmp_path):
         assert path == tmp_path / "cycles" / f"recording={name}" / "part-0.parquet"
         assert "recording" not in pq.read_schema(path).names  # the folder carries it
         assert pq.read_schema(path).metadata[VERSION_KEY] == b"1"
-    assert sorted(p.name for p in (tmp_path / "cycles").rglob("*")) == ["part-0.parquet", "part-0.parquet",
-                                                                         "recording=c3", "recording=e4"]
+    assert sorted(p.name for p in (tmp_path / "cycles").rglob("*")) == sorted(
+        ["part-0.parquet"] * len(CASES) + [f"recording={name}" for name in CASES])
     via_dataset = ds.dataset(tmp_path / "cycles", partitioning="hive").to_table()
     df = pd.read_parquet(tmp_path / "cycles")
     assert len(df) == via_dataset.num_rows == sum(t.num_rows for t in tables.values())
@@ -145,7 +150,7 @@ def test_a_campaign_reads_back_with_pyarrow_and_pandas(runs, tmp_path):
         np.testing.assert_array_equal(mine["flags"].to_numpy(), t.column("flags").to_numpy())
     campaign = read_campaign(tmp_path)
     assert campaign.schema.field("recording").type == pa.string()
-    assert sorted(set(campaign.column("recording").to_pylist())) == ["c3", "e4"]
+    assert sorted(set(campaign.column("recording").to_pylist())) == sorted(CASES)
 
 
 def test_write_partition_replaces_atomically_and_keeps_names_that_look_like_numbers(runs, tmp_path):
@@ -215,6 +220,11 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     assert t.column("reconstructed_flags").null_count == len(blocks) - len(chosen)
     with pytest.raises(ValueError, match=r"no reconstructed cycles .*`crankpress predict` output"):
         cycle_table(derived, recording="e4", predicted=derived)
+    other = tmp_path / "other_pred.mcap"  # a prediction of another recording: cycles it does not have
+    with Recorder(other, {"prediction": {"model": "m.json"}}) as rec:
+        rec.write(replace(chosen[0], cycle=chosen[0].cycle + 1000), "/model/cycles")
+    with pytest.raises(ValueError, match=r"other_pred\.mcap: no cycle and cylinder in common with .*e4_processed"):
+        cycle_table(derived, recording="e4", predicted=other)
     # a campaign of recordings with and without a prediction: every column, null where not predicted
     write_partition(cycle_table(runs["c3"][1], recording="c3"), tmp_path / "campaign", "c3")
     write_partition(t, tmp_path / "campaign", "e4")
@@ -224,6 +234,7 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     assert campaign.loc[campaign["recording"] == "e4", "reconstructed_pmax_bar"].notna().sum() == len(chosen)
 
 
+@pytest.mark.slow
 def test_the_docs_pandas_example_reads_a_campaign(runs, tmp_path, capsys):
     """docs/batch.md's example, as docs/campaign_figure.py runs it, on a campaign of two engines."""
     import importlib.util
@@ -236,5 +247,5 @@ def test_the_docs_pandas_example_reads_a_campaign(runs, tmp_path, capsys):
     png = figure.run_example(tmp_path)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     summary = capsys.readouterr().out
-    for rpm, nm in ((1500, 12), (2600, 25)):  # one line of means and deviations per operating point
+    for rpm, nm in ((1500, 12), (2600, 25), (1800, 8)):  # one line of means and deviations per operating point
         assert re.search(rf"^{rpm}\.0\s+{nm}\.0\s+\d", summary, re.M), summary
