@@ -1,7 +1,7 @@
 """The per-cycle result table (process/cycle_table.py): every CycleMetrics field as a typed column,
-bit for bit the blocks of the MCAP and the figures of load_cycles, on a three-cylinder study engine and a
-four-cylinder engine with one cylinder not indicated, and a single cylinder; the campaign's hive layout read back by pyarrow and
-pandas; the partition names of a batch."""
+bit for bit the blocks of the MCAP and the figures of load_cycles, on a three-cylinder study engine, a
+four-cylinder engine with one cylinder not indicated and a single cylinder; the campaign's hive layout
+read back by pyarrow and pandas; the partition names of a batch; a prediction's figures joined."""
 
 from __future__ import annotations
 
