@@ -51,7 +51,7 @@ PREDICTED_CYCLES_TOPIC = "/model/cycles"
 RECONSTRUCTED_PREFIX = "reconstructed_"
 #: The columns a prediction joins on.
 KEY_FIELDS = ("cycle", "cylinder")
-#: The enumerations of integer fields (field metadata ``enum``).
+#: The enumerations of integer fields (their values in the field metadata ``description``).
 _ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {"flags": CycleFlag, "combustion": CombustionClass}
 #: The columns of :func:`trace_table`: name -> (type, unit).
 TRACE_COLUMNS = {"recording": (pa.string(), ""), "cycle": (pa.int64(), ""), "cylinder": (pa.int64(), ""),
@@ -194,7 +194,7 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         pred_rows, _, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
         if not pred_rows:
             raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
-                             "expected a `crankpress predict` output")
+                             "give a `crankpress predict` output (.mcap)")
         by_key = {(b.cycle, b.cylinder): b for b in pred_rows}
         matched = [by_key.get((b.cycle, b.cylinder)) for b in rows]
         if not any(matched):
@@ -211,7 +211,8 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
 def recording_key(path: Path, inputs_root: Path) -> str:
     """The partition name of recording ``path``: its path relative to ``inputs_root`` (the common
     folder of a batch's inputs) without its suffix, "/" written "__" (``runs/a/p1.mcap`` under
-    ``runs`` -> ``a__p1``); unique within a batch.
+    ``runs`` -> ``a__p1``); unique within a batch (unless a file or folder name holds ``__`` itself:
+    ``a__p1.mcap`` beside ``a/p1.mcap``).
 
     Raises
     ------

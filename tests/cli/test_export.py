@@ -219,6 +219,10 @@ def test_refusals(files, tmp_path, capsys):
     assert main(["export", str(files["default"]), "--format", "mdf4", "--what", "traces",
                  "-o", str(tmp_path / "x.mf4")]) == 2
     assert "--what: an MDF4 file holds the whole recording" in capsys.readouterr().err
+    assert main(["export", str(files["e4"]), "--prediction", str(files["default"]), "-o", str(tmp_path / "p.csv"),
+                 "--format", "csv"]) == 2
+    assert "no reconstructed cycles (no /model/cycles messages); give a `crankpress predict` output" in \
+        capsys.readouterr().err
     assert main(["export", str(files["default"]), "--what", "traces", "--prediction", str(files["default"]),
                  "-o", str(tmp_path / "y.parquet")]) == 2
     assert "--prediction: the reconstructed figures join the per-cycle table" in capsys.readouterr().err
