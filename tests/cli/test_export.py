@@ -264,3 +264,21 @@ def test_a_prediction_joins_as_reconstructed_columns(tmp_path, capsys):
             else:
                 assert row[f"reconstructed_{n}"] == getattr(b, n), (key, n)
     assert (df["reconstructed_pmax_bar"] != df["pmax_bar"]).any()  # measured and reconstructed side by side
+
+
+def test_the_docs_export_commands_run_as_written(files, tmp_path, monkeypatch, capsys):
+    """The `crankpress export` lines of docs/batch.md, on a processed recording in their folder."""
+    import shlex
+
+    from helpers.doc_commands import ROOT, commands
+
+    lines = [c for c in commands(ROOT / "docs" / "batch.md") if c.startswith("crankpress export ")]
+    assert len(lines) >= 2
+    (tmp_path / "recordings").mkdir()
+    (tmp_path / "recordings" / "nominal_processed.mcap").write_bytes(files["default"].read_bytes())
+    monkeypatch.chdir(tmp_path)
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        assert main(argv) == 0, line
+        out = Path(argv[argv.index("-o") + 1])
+        assert out.stat().st_size > 0 and str(out) in capsys.readouterr().out
