@@ -5,6 +5,7 @@ with two workers started here; up to date / never replace a user's file, task by
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 import signal
@@ -25,6 +26,7 @@ from crankpress.acquire.sim.teeth_source import SimTeethSource
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli import main
 from crankpress.cli.batch import warm_worker
+from crankpress.cli.model import model_files
 from crankpress.cli.study import sim_config
 from crankpress.process.batch import (
     MANIFEST_DIR,
@@ -226,3 +228,27 @@ def test_a_worker_that_dies_fails_its_recording_only(campaign, tmp_path):
     s = run_batch([fired, can], out, scheduler="local:1", progress=False, model=fired, predict=_exit_worker)
     assert s.processed == [can.resolve()]
     assert [p for p, _ in s.failed] == [fired.resolve()] and "worker processing it died" in s.failed[0][1]
+
+
+def test_model_predicts_every_recording_with_cycles(campaign, capsys):
+    d = campaign.d / "model"
+    d.mkdir()
+    assert main(["train", str(campaign.seq / "default__fired_2000.mcap"), "-o", str(d / "m"), "--epochs", "2",
+                 "--train-cycles", "6", "--val-cycles", "4", "--gap", "0", "-q"]) == 0
+    fired, can = campaign.good[0], campaign.good[4]
+    out = campaign.d / "out_model"
+    assert main(["batch", str(fired), str(can), "--out", str(out), "--model", str(d / "m.json"),
+                 "--scheduler", "local:1", "-q"]) == 0
+    assert _summary_counts(capsys.readouterr().out) == (2, 0, 0)
+    seq = campaign.seq / f"{recording_key(fired, campaign.runs)}.mcap"
+    assert main(["predict", "--model", str(d / "m.json"), str(seq), "-o", str(d / "pred.mcap"), "-q"]) == 0
+    key = recording_key(fired, campaign.runs)
+    want = cycle_table(seq, recording=key, source_sha256=sha256_of(fired), predicted=d / "pred.mcap")
+    got = read_campaign(out)
+    assert "reconstructed_pmax_bar" in got.column_names
+    assert_bitwise_equal(got.select(want.column_names), want)
+    assert (out / "derived" / "default" / "fired_1000_pred.mcap").is_file()
+    assert not (out / "derived" / "teeth" / "can_pred.mcap").exists()  # no cycles: nothing to predict
+    made_from = json.loads((out / MANIFEST_DIR / f"{key}.json").read_text())["made_from"]
+    weights = model_files(d / "m.json")
+    assert weights and made_from["model_sha256"] == files_sha256([d / "m.json", *weights])  # weights count too
