@@ -85,7 +85,7 @@ class BatchJob:
     model: Path | None = None
     predict: Callable[..., Any] | None = None  # write_predictions(model, derived, out, overwrite=, warn=)
     inputs_sha256: tuple = ()  # (name, sha256 or None) of the calibration, engine and model files
-    code: str = ""  # code_version() of the client
+    code: str | None = None  # the code version recorded (None: code_version() of the worker that runs it)
     force: bool = False
 
 
@@ -109,7 +109,8 @@ class BatchSummary:
     processed: list = field(default_factory=list)  # Path of every recording processed
     skipped: list = field(default_factory=list)  # Path of every recording whose outputs were up to date
     failed: list = field(default_factory=list)  # (Path, reason) of every recording that failed
-    wall_s: float = 0.0  # the batch's wall time, s (cluster start to the last result)
+    wall_s: float = 0.0  # the batch's wall time, s (the call to the last result)
+    startup_s: float = 0.0  # of it, until the cluster was ready and every worker warmed, s
     task_s: dict = field(default_factory=dict)  # Path -> processing time in the worker, s (processed ones)
     workers: int = 0
     scheduler: str = ""
@@ -159,7 +160,7 @@ def made_from(job: BatchJob, source_sha256: str) -> dict:
     rel = {"derived": job.derived.relative_to(job.out).as_posix(),
            "predicted": job.predicted.relative_to(job.out).as_posix() if job.predicted is not None else None}
     return {"source_sha256": source_sha256, **dict(job.inputs_sha256), "engine_override": job.engine_override,
-            "code": job.code, "layout": rel}
+            "code": job.code if job.code is not None else code_version(), "layout": rel}
 
 
 def manifest_of(job: BatchJob, source_sha256: str, outputs: Sequence[Path]) -> dict:
@@ -469,7 +470,6 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     inputs_sha256 = [(k, files_sha256([Path(p)]) if p is not None else None) for k, p in ins.items()]
     model_set = [Path(model), *model_files] if model is not None else []
     inputs_sha256.append(("model_sha256", files_sha256(model_set) if model is not None else None))
-    code = code_version()
     jobs = []
     for src in srcs:
         rel = src.relative_to(root)
@@ -480,7 +480,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                              tooth_calibration=Path(tooth_calibration).resolve() if tooth_calibration else None,
                              engine=Path(engine).resolve() if engine else None, engine_override=engine_override,
                              model=Path(model).resolve() if model else None, predict=predict,
-                             inputs_sha256=tuple(inputs_sha256), code=code, force=force))
+                             inputs_sha256=tuple(inputs_sha256), force=force))
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         twice = sorted({k for k in keys if keys.count(k) > 1})
@@ -488,6 +488,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     out.mkdir(parents=True, exist_ok=True)
     summary = BatchSummary(scheduler=address or f"local:{n_workers}")
     with _client(address, n_workers, warm) as client:
+        summary.startup_s = time.perf_counter() - start
         summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])
         waiting = list(reversed(jobs))
         futures: dict[Any, BatchJob] = {}
@@ -566,7 +567,8 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
     per_min = total / (s.wall_s / 60.0) if s.wall_s > 0 else float("inf")
     lines = [f"batch of {plural(total, 'recording')} on {plural(s.workers, 'worker')} ({s.scheduler}) into {out}",
              f"  processed {len(s.processed)}, skipped {len(s.skipped)} (up to date), failed {len(s.failed)}",
-             f"  wall time {seconds(s.wall_s)}, {per_min:.1f} recordings/min"]
+             f"  wall time {seconds(s.wall_s)} ({seconds(s.startup_s)} of it starting the workers), "
+             f"{per_min:.1f} recordings/min"]
     if s.task_s:
         t = sorted(s.task_s.values())
         lines.append(f"  in the worker: {seconds(sum(t) / len(t))} a recording (median {seconds(t[len(t) // 2])}, "
