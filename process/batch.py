@@ -42,7 +42,7 @@ __all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task"
            "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
            "DERIVED_DIR",
            "PROCESSED_TAG", "PREDICTED_TAG", "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
-           "ALLOWED_FAILURES"]
+           "ALLOWED_FAILURES", "check_shared_inputs"]
 
 #: The manifests' folder under ``out`` (one JSON file a recording, written last).
 MANIFEST_DIR = ".crankpress-batch"
@@ -449,7 +449,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     Raises
     ------
     ValueError
-        No inputs, ``model`` without ``predict``, a bad ``scheduler``, a scheduler that does not answer.
+        No inputs, ``model`` without ``predict``, a bad ``scheduler``, a scheduler that does not answer,
+        a damaged calibration or engine description (:func:`check_shared_inputs`).
     """
     from distributed import as_completed
 
@@ -463,6 +464,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                          "(crankpress.model.predict)")
     start = time.perf_counter()
     address, n_workers = parse_scheduler(scheduler, workers)
+    check_shared_inputs(encoder=encoder, tooth_calibration=tooth_calibration, engine=engine)
     out = Path(out).resolve()
     srcs = [Path(p).resolve() for p in inputs]
     root = inputs_root(srcs)
@@ -540,6 +542,29 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     write_failures([(str(p), r.splitlines()[0]) for p, r in summary.failed], out)
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def check_shared_inputs(*, encoder: Path | None = None, tooth_calibration: Path | None = None,
+                        engine: Path | None = None) -> None:
+    """Read the files every recording is processed with once, before a cluster starts: a damaged
+    calibration or engine description is one error naming it, not a failure of every recording.
+
+    Raises
+    ------
+    ValueError
+        The file's own error (:class:`~crankpress.process.calibration.CalibrationError`,
+        :class:`~crankpress.engine_description.EngineFileError` ...), naming it.
+    """
+    from ..engine_description import load_engine
+    from .calibration import EncoderCalibration
+    from .tooth_calibration import ToothCalibration
+
+    if encoder is not None:
+        EncoderCalibration.load(encoder)
+    if tooth_calibration is not None:
+        ToothCalibration.load(tooth_calibration)
+    if engine is not None:
+        load_engine(engine)
 
 
 def _forget(job: BatchJob) -> None:

@@ -143,8 +143,10 @@ def run_batch_cmd(args: argparse.Namespace) -> int:
     predict, model_names = None, []
     if args.model is not None:
         from ..model.predict import write_predictions
+        from ..model.workflow import load_bundle
         from .model import model_files
 
+        load_bundle(args.model)  # a damaged model: one error now, not a failure of every recording
         predict, model_names = write_predictions, model_files(args.model)
     summary = run_batch(inputs, out, encoder=args.encoder, tooth_calibration=args.tooth_calibration,
                         engine=args.engine, engine_override=args.engine_override, model=args.model,

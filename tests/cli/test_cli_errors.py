@@ -97,6 +97,9 @@ def _argv(command: str, kind: str, d, out):
     if command == "export":
         bad = _bad(d, kind, ".mcap", model)
         return ["export", str(bad), "-o", str(d / "cycles.parquet")], bad
+    if command == "batch":  # a bad recording fails alone (tests/process/test_batch.py); a bad table: at once
+        bad = _bad(d, kind, ".json", model)
+        return ["batch", str(raw), "--encoder", str(bad), "--out", str(d / "batch_out"), "-q"], bad
     if command == "results-log":
         bad = _bad(d, kind, ".mcap", model)
         return ["results-log", str(bad), "-o", str(d / "results.asc")], bad

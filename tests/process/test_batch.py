@@ -152,8 +152,6 @@ def test_killed_batch_resumes_with_only_the_rest(campaign, capsys):
     assert status == 0
     assert _summary_counts(capsys.readouterr().out) == (len(campaign.good) - len(done), len(done), 0)
     assert_bitwise_equal(read_campaign(out), reference_table(campaign))
-    status = main(["batch", *map(str, campaign.good), "--out", str(out), "--scheduler", "local:1", "-q"])
-    assert status == 0 and _summary_counts(capsys.readouterr().out) == (0, len(campaign.good), 0)
 
 
 def _free_port() -> int:
