@@ -204,6 +204,8 @@ def test_a_task_is_skipped_only_when_up_to_date_and_never_replaces_a_users_file(
     part = next((out / "cycles").glob("recording=*/part-0.parquet"))
     part.unlink()  # an output gone: redone
     assert process_task(job).status == "processed" and part.exists()
+    (out / MANIFEST_DIR / f"{job.key}.json").unlink()  # killed after its derived file, before the manifest:
+    assert process_task(job).status == "processed"  # the file is this source's derived recording, replaced
     mine = _job(campaign, out, campaign.good[1])
     mine.derived.parent.mkdir(parents=True, exist_ok=True)
     mine.derived.write_text("my notes\n")
