@@ -25,7 +25,7 @@ import math
 import os
 import time
 import urllib.parse
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import fields
 from pathlib import Path
 
@@ -37,7 +37,7 @@ from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
            "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
            "partition_path", "read_campaign", "FAILURES_NAME", "trace_table", "TRACE_COLUMNS", "TABLE_FORMATS",
-           "write_table", "missing_data"]
+           "write_table", "missing_data", "trace_schema", "trace_batches", "TRACE_BATCH_CYCLES"]
 
 #: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
 #: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
@@ -57,6 +57,8 @@ _ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {"flags": CycleFlag
 TRACE_COLUMNS = {"recording": (pa.string(), ""), "cycle": (pa.int64(), ""), "cylinder": (pa.int64(), ""),
                  "theta_deg": (pa.float64(), "deg"), "pressure_bar": (pa.float64(), "bar"),
                  "omega_rad_s": (pa.float64(), "rad/s"), "alpha_rad_s2": (pa.float64(), "rad/s^2")}
+#: Engine cycles per record batch of :func:`trace_batches` (a 0.1 deg grid: 7200 rows a cylinder and cycle).
+TRACE_BATCH_CYCLES = 32
 #: The file formats of :func:`write_table` (their suffixes: :class:`~crankpress.recording.output.OutputKind`).
 TABLE_FORMATS = ("parquet", "csv")
 #: The failures table of a batch, beside ``cycles/``.
@@ -293,21 +295,22 @@ def read_campaign(root: str | Path) -> pa.Table:
     return ds.dataset(folder, format="parquet", partitioning=part, schema=schema).to_table()
 
 
-def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
-    """The angle-domain traces of a processed recording in long form: one row per cycle x indicated
-    cylinder x crank angle (:data:`TRACE_COLUMNS`), in cycle, cylinder and angle order.
+def trace_schema() -> pa.Schema:
+    """The schema of :func:`trace_table` (:data:`TRACE_COLUMNS`, the units, :data:`TABLE_VERSION`)."""
+    return pa.schema([_field(name, kind, unit) for name, (kind, unit) in TRACE_COLUMNS.items()],
+                     metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
 
-    ``theta_deg`` is the convention-frame crank angle of each sample, ``pressure_bar`` the cylinder's
-    pegged pressure (``/derived/pressure``), ``omega_rad_s`` and ``alpha_rad_s2`` the crank speed and
-    acceleration at that angle (``/derived/kinematics``; the same for every cylinder of a cycle): the
-    arrays of :func:`~crankpress.process.dataset.load_cycles` for the cycles it keeps, and also the
-    cycles it leaves out (clipped, without kinematics). Where the crank kinematics do not cover a sample
-    (an angle-domain import has none at all) they are NaN.
+
+def trace_batches(derived: str | Path, *, recording: str, cycles_per_batch: int = TRACE_BATCH_CYCLES
+                  ) -> Iterator[pa.RecordBatch]:
+    """:func:`trace_table` as record batches of ``cycles_per_batch`` engine cycles each (schema
+    :func:`trace_schema`), so that a writer holds one batch of the long form at a time.
 
     Raises
     ------
     ValueError
-        ``derived`` has no ``/derived/pressure`` (a raw recording, or one processed without pressure).
+        ``derived`` has no ``/derived/pressure`` (a raw recording, or one processed without pressure),
+        raised at once (before the first batch is asked for).
     """
     import numpy as np
 
@@ -332,47 +335,84 @@ def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
     blocks = [pressure[k] for k in sorted(pressure)]
     step = blocks[0].step_deg
     n, n_cyl = blocks[0].pressure_bar.shape
-    cylinders = _indicated((rec.metadata.get("provenance") or {}).get("indicated_cylinders"), metric_rows, n_cyl)
-    theta = np.stack([b.theta0_deg + step * np.arange(n) for b in blocks])  # (cycles, n)
-    p = np.stack([b.pressure_bar for b in blocks])  # (cycles, n, cylinders)
-    omega = np.full(theta.shape, np.nan)
-    alpha = np.full(theta.shape, np.nan)
-    if kin:
-        lo, w, a = kinematics_on_grid(kin, step)
-        for i, b in enumerate(blocks):
-            idx = int(round(b.theta0_deg / step)) - lo + np.arange(n)
-            ok = (idx >= 0) & (idx < w.shape[0])
-            omega[i, ok], alpha[i, ok] = w[idx[ok]], a[idx[ok]]
-    n_rows = theta.size * n_cyl
-    columns = {
-        "recording": pa.repeat(recording, n_rows),
-        "cycle": np.repeat(np.array([b.cycle for b in blocks], dtype=np.int64), n * n_cyl),
-        "cylinder": np.tile(np.repeat(np.array(cylinders, dtype=np.int64), n), len(blocks)),
-        "theta_deg": np.repeat(theta[:, None, :], n_cyl, axis=1).ravel(),
-        "pressure_bar": p.transpose(0, 2, 1).ravel(),
-        "omega_rad_s": np.repeat(omega[:, None, :], n_cyl, axis=1).ravel(),
-        "alpha_rad_s2": np.repeat(alpha[:, None, :], n_cyl, axis=1).ravel(),
-    }
-    schema = pa.schema([_field(name, kind, unit) for name, (kind, unit) in TRACE_COLUMNS.items()],
-                       metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
-    return pa.Table.from_pydict(columns, schema=schema)
+    cylinders = np.array(_indicated((rec.metadata.get("provenance") or {}).get("indicated_cylinders"),
+                                    metric_rows, n_cyl), dtype=np.int64)
+    grid = kinematics_on_grid(kin, step) if kin else None
+    schema = trace_schema()
+
+    def batch(part: list[B.CylinderPressure]) -> pa.RecordBatch:
+        theta = np.stack([b.theta0_deg + step * np.arange(n) for b in part])  # (cycles, n)
+        omega = np.full(theta.shape, np.nan)
+        alpha = np.full(theta.shape, np.nan)
+        if grid is not None:
+            lo, w, a = grid
+            for i, b in enumerate(part):
+                idx = int(round(b.theta0_deg / step)) - lo + np.arange(n)
+                ok = (idx >= 0) & (idx < w.shape[0])
+                omega[i, ok], alpha[i, ok] = w[idx[ok]], a[idx[ok]]
+
+        def per_cylinder(x: np.ndarray) -> np.ndarray:  # (cycles, n) -> the same for every cylinder, flat
+            return np.repeat(x[:, None, :], n_cyl, axis=1).ravel()
+
+        columns = [pa.repeat(recording, len(part) * n_cyl * n),
+                   np.repeat(np.array([b.cycle for b in part], dtype=np.int64), n * n_cyl),
+                   np.tile(np.repeat(cylinders, n), len(part)), per_cylinder(theta),
+                   np.stack([b.pressure_bar for b in part]).transpose(0, 2, 1).ravel(),
+                   per_cylinder(omega), per_cylinder(alpha)]
+        return pa.RecordBatch.from_arrays(columns, schema=schema)
+
+    def batches() -> Iterator[pa.RecordBatch]:
+        for i in range(0, len(blocks), max(int(cycles_per_batch), 1)):
+            yield batch(blocks[i:i + cycles_per_batch])
+
+    return batches()
 
 
-def write_table(table: pa.Table, path: str | Path, *, fmt: str, inputs: Iterable[str | Path] = (),
-                overwrite: bool = False) -> Path:
-    """Write ``table`` as one file of format ``fmt`` (:data:`TABLE_FORMATS`: Parquet with its schema,
-    units and version; CSV with a header line, NaN as ``nan``, a missing value empty) at ``path``,
-    atomically and never over an input or, without ``overwrite``, an existing file."""
+def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
+    """The angle-domain traces of a processed recording in long form: one row per cycle x indicated
+    cylinder x crank angle (:data:`TRACE_COLUMNS`), in cycle, cylinder and angle order.
+
+    ``theta_deg`` is the convention-frame crank angle of each sample, ``pressure_bar`` the cylinder's
+    pegged pressure (``/derived/pressure``), ``omega_rad_s`` and ``alpha_rad_s2`` the crank speed and
+    acceleration at that angle (``/derived/kinematics``; the same for every cylinder of a cycle): the
+    arrays of :func:`~crankpress.process.dataset.load_cycles` for the cycles it keeps, and also the
+    cycles it leaves out (clipped, without kinematics). Where the crank kinematics do not cover a sample
+    (an angle-domain import has none at all) they are NaN.
+
+    Raises
+    ------
+    ValueError
+        ``derived`` has no ``/derived/pressure`` (a raw recording, or one processed without pressure).
+    """
+    return pa.Table.from_batches(list(trace_batches(derived, recording=recording)), schema=trace_schema())
+
+
+def write_table(table: pa.Table | Iterable[pa.RecordBatch], path: str | Path, *, fmt: str,
+                schema: pa.Schema | None = None, inputs: Iterable[str | Path] = (), overwrite: bool = False) -> Path:
+    """Write ``table`` (a table, or record batches of ``schema``) as one file of format ``fmt``
+    (:data:`TABLE_FORMATS`: Parquet with its schema, units and version; CSV with a header line, NaN
+    as ``nan``, a missing value empty) at ``path``, a batch at a time, atomically and never over an
+    input or, without ``overwrite``, an existing file."""
     from ..recording.output import OutputKind, atomic_output
 
     if fmt not in TABLE_FORMATS:
         raise ValueError(f"format {fmt!r}: expected one of {', '.join(TABLE_FORMATS)}")
+    if isinstance(table, pa.Table):
+        schema, batches = table.schema, table.to_batches()
+    elif schema is None:
+        raise TypeError("write_table: record batches need their schema")
+    else:
+        batches = table
     what = OutputKind.PARQUET if fmt == "parquet" else OutputKind.CSV
     with atomic_output(path, inputs=inputs, overwrite=overwrite, what=what) as tmp:
         if fmt == "parquet":
-            pq.write_table(table, tmp)
+            with pq.ParquetWriter(tmp, schema) as writer:
+                for b in batches:
+                    writer.write_batch(b)
         else:
             import pyarrow.csv as pcsv  # type: ignore[import-untyped]
 
-            pcsv.write_csv(table, tmp)
+            with pcsv.CSVWriter(tmp, schema) as writer:
+                for b in batches:
+                    writer.write_batch(b)
     return Path(path)

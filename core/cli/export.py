@@ -9,7 +9,9 @@ an MDF4 file holds the whole recording.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from .options import add_command, add_input, add_output, add_overwrite, output_or_default
 
@@ -79,17 +81,25 @@ def run_export(args: argparse.Namespace) -> int:
 
     inputs = tuple(p for p in (args.file, args.prediction) if p is not None)
     check_output(out, inputs=inputs, overwrite=args.overwrite, what=kind)  # before reading a large file
-    from ..process.cycle_table import cycle_table, recording_key, trace_table, write_table
+    from ..process.cycle_table import cycle_table, recording_key, trace_batches, trace_schema, write_table
 
     name = recording_key(Path(args.file), Path(args.file).parent)
     if what == "cycles":
         table = cycle_table(args.file, recording=name, predicted=args.prediction)
-        rows = "cycle x cylinder"
-    else:
-        table = trace_table(args.file, recording=name)
-        rows = "cycle x cylinder x crank angle"
-    write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
-    print(f"wrote {out}: {table.num_rows} rows ({rows}), {table.num_columns} columns")
+        write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
+        print(f"wrote {out}: {table.num_rows} rows (cycle x cylinder), {table.num_columns} columns")
+        return 0
+    counted = [0]
+
+    def counting(batches: Iterator[Any]) -> Iterator[Any]:
+        for b in batches:
+            counted[0] += b.num_rows
+            yield b
+
+    schema = trace_schema()
+    write_table(counting(trace_batches(args.file, recording=name)), out, fmt=args.format, schema=schema,
+                inputs=inputs, overwrite=args.overwrite)
+    print(f"wrote {out}: {counted[0]} rows (cycle x cylinder x crank angle), {len(schema)} columns")
     return 0
 
 

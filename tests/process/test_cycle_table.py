@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.csv as pcsv
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
@@ -27,8 +28,12 @@ from crankpress.process.cycle_table import (
     partition_path,
     read_campaign,
     recording_key,
+    trace_batches,
+    trace_schema,
+    trace_table,
     write_failures,
     write_partition,
+    write_table,
 )
 from crankpress.process.dataset import METRIC_FIELDS, load_cycles
 from crankpress.process.derived import sha256_of
@@ -249,3 +254,22 @@ def test_the_docs_pandas_example_reads_a_campaign(runs, tmp_path, capsys):
     summary = capsys.readouterr().out
     for rpm, nm in ((1500, 12), (2600, 25), (1800, 8)):  # one line of means and deviations per operating point
         assert re.search(rf"^{rpm}\.0\s+{nm}\.0\s+\d", summary, re.M), summary
+
+
+def test_trace_batches_stream_the_rows_of_the_trace_table(runs, tmp_path):
+    """Batches of a few cycles, written one at a time as Parquet and CSV, give trace_table's rows."""
+    derived = runs["e4"][1]
+    whole = trace_table(derived, recording="e4")
+    parts = list(trace_batches(derived, recording="e4", cycles_per_batch=2))
+    cycles = len(set(whole.column("cycle").to_pylist()))
+    assert len(parts) == -(-cycles // 2) > 2
+    assert pa.Table.from_batches(parts).equals(whole)
+    for fmt in ("parquet", "csv"):
+        out = write_table(trace_batches(derived, recording="e4", cycles_per_batch=3), tmp_path / f"t.{fmt}", fmt=fmt,
+                          schema=trace_schema())
+        back = pq.read_table(out) if fmt == "parquet" else pcsv.read_csv(
+            out, convert_options=pcsv.ConvertOptions(column_types=trace_schema(), null_values=[""]))
+        assert back.num_rows == whole.num_rows
+        for name in ("theta_deg", "pressure_bar", "omega_rad_s", "alpha_rad_s2"):
+            np.testing.assert_array_equal(bits(back.column(name).to_numpy()), bits(whole.column(name).to_numpy()))
+        assert back.column("cycle").to_pylist() == whole.column("cycle").to_pylist()
