@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .options import add_command, add_input, add_output, add_overwrite, output_or_default
+from .options import add_command, add_input, add_output, add_overwrite, beside_input, output_or_default
 
 #: ``--format`` choices.
 FORMATS = ("parquet", "csv", "mdf4")
@@ -53,8 +53,11 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     add_input(p, "--prediction", expects="a `crankpress predict` output (.mcap)", default=None, metavar="PRED",
               help="parquet and csv, --what cycles: a `crankpress predict` output of FILE; its figures join "
                    "as reconstructed_<figure>")
-    add_output(p, "output file (default: beside the input, x_processed.mcap -> x_processed_cycles.parquet, "
-                  "x_processed_traces.csv with --what traces, x_processed.mf4)")
+    from ..recording.output import OutputKind
+
+    add_output(p, f"output file ({beside_input(OutputKind.PARQUET, WHAT_TAGS['cycles'], 'x_processed.mcap')}; "
+                  f"{WHAT_TAGS['traces']}.parquet with --what traces, .csv with --format csv, "
+                  f"{OutputKind.MDF4.suffix} with --format mdf4)")
     add_overwrite(p)
 
 
