@@ -37,7 +37,7 @@ from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
            "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
            "partition_path", "read_campaign", "FAILURES_NAME", "trace_table", "TRACE_COLUMNS", "TABLE_FORMATS",
-           "write_table", "missing_data", "trace_schema", "trace_batches", "TRACE_BATCH_CYCLES"]
+           "write_table", "missing_data", "operating_point", "trace_schema", "trace_batches", "TRACE_BATCH_CYCLES"]
 
 #: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
 #: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
@@ -115,7 +115,7 @@ def table_schema(*, predicted: bool = False) -> pa.Schema:
     """The table's schema (:data:`TABLE_VERSION` in its metadata, each figure's unit in its field's)."""
     head = [_field("recording", pa.string(), description="the recording's partition key (recording_key)"),
             _field("source_sha256", pa.string(), description="SHA-256 of the raw recording processed"),
-            _field("speed_rpm", pa.float64(), "rpm", "the test point's speed (NaN: not stated)"),
+            _field("speed_rpm", pa.float64(), "rpm", "the test point's speed (NaN: not stated; operating_point)"),
             _field("load_nm", pa.float64(), "N m", "the test point's load (NaN: not stated)")]
     cols = head + _metric_fields()
     if predicted:
@@ -154,6 +154,18 @@ def _number(value: object) -> float:
     return float(value)
 
 
+def operating_point(metadata: dict) -> tuple[float, float]:
+    """``(speed_rpm, load_nm)`` of a recording's metadata: its ``test_point``, else for the speed the
+    one an angle-domain import declared (its ``angle_domain`` section); NaN where neither says."""
+    from ..recording.info import ANGLE_SECTION
+
+    tp = metadata.get("test_point") or {}
+    speed = _number(tp.get("speed_rpm"))
+    if math.isnan(speed):
+        speed = _number((metadata.get(ANGLE_SECTION) or {}).get("speed_rpm"))
+    return speed, _number(tp.get("load_nm"))
+
+
 def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | None = None,
                 predicted: str | Path | None = None) -> pa.Table:
     """The per-cycle table of a processed recording: one row per cycle x cylinder, in cycle order.
@@ -179,7 +191,7 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     rows, metadata, topics = _read_metrics(derived, CYCLES_TOPIC)
     if not rows:
         raise ValueError(missing_data(derived, topics, "per-cycle figures", CYCLES_TOPIC))
-    tp = metadata.get("test_point") or {}
+    speed_rpm, load_nm = operating_point(metadata)
     prov = metadata.get("provenance") or {}
     if source_sha256 is None:
         sha = prov.get("source_sha256")
@@ -187,8 +199,7 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     schema = table_schema(predicted=predicted is not None)
     n = len(rows)
     columns: dict[str, list] = {"recording": [recording] * n, "source_sha256": [source_sha256] * n,
-                                "speed_rpm": [_number(tp.get("speed_rpm"))] * n,
-                                "load_nm": [_number(tp.get("load_nm"))] * n}
+                                "speed_rpm": [speed_rpm] * n, "load_nm": [load_nm] * n}
     names = [f.name for f in fields(CycleMetrics)]
     for name in names:
         columns[name] = [getattr(b, name) for b in rows]

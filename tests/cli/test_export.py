@@ -179,6 +179,14 @@ def test_angle_domain_traces_have_no_kinematics(files, tmp_path):
     assert np.isnan(t.column("omega_rad_s").to_numpy()).all() and np.isnan(t.column("alpha_rad_s2").to_numpy()).all()
 
 
+def test_an_angle_domain_import_has_its_declared_speed(files, tmp_path):
+    out = tmp_path / "angle.parquet"
+    assert main(["export", str(files["angle"]), "-o", str(out)]) == 0
+    t = pq.read_table(out)
+    assert set(t.column("speed_rpm").to_pylist()) == {1600.0}  # the mapping's [angle] speed_rpm
+    assert np.isnan(t.column("load_nm").to_numpy()).all()  # not stated
+
+
 def test_default_outputs_beside_the_input(files, tmp_path, capsys):
     src = tmp_path / "run_processed.mcap"
     src.write_bytes(files["default"].read_bytes())
