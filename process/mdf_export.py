@@ -121,7 +121,7 @@ class _Group:
 
 
 def _group_name(topic: str) -> str:
-    """A derived topic's channel group name: ``/derived/merged`` -> ``merged``, ``/model/merged`` -> ``model merged``."""
+    """A topic's channel group name: ``/derived/merged`` -> ``merged``, ``/model/merged`` -> ``model merged``."""
     parts = topic.strip("/").split("/")
     return " ".join(parts[1:] if parts[0] == "derived" else parts)
 

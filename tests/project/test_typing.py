@@ -92,6 +92,7 @@ ANNOTATED_MODULES = [
     "crankpress.process.knock",
     "crankpress.process.misfire",
     "crankpress.process.merging",
+    "crankpress.process.mdf_export",
     "crankpress.process.metrics",
     "crankpress.process.offline",
     "crankpress.process.order_filter",
