@@ -30,6 +30,7 @@ from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, TOOTH_PREFIX, RecordingInfo
 from ..recording.output import atomic_output, check_output
 from ..recording.reader import open_recording
+from .can_results import ResultsCanError, figure_encoding
 from .derived import sha256_of
 from .edges import counter_origin_from_metadata, edges_init, edges_step
 from .tooth_map import origin_ticks
@@ -47,30 +48,29 @@ WHAT = "an MDF4 file"
 #: "measured" or the model's name, is the group's comment).
 CYCLE_FIELDS = tuple(f.name for f in dataclasses.fields(B.CycleMetrics) if f.name not in ("cycle", "source"))
 
-#: Units by the ending of a name (the project's names carry their unit), longest ending first.
-_UNIT_SUFFIXES = (("_bar_deg", "bar*deg"), ("_rad_s2", "rad/s^2"), ("_rad_s", "rad/s"), ("_bar", "bar"),
-                  ("_deg", "deg"), ("_j", "J"), ("_hz", "Hz"), ("_rpm", "rpm"), ("_nm", "N*m"), ("_s", "s"))
-#: Units of the names without a unit ending (counts, indices, ratios, classes, bit sets).
+#: Units of the kinematics' and set points' names, which are no per-cycle figure (longest ending first).
+_TRACE_UNITS = (("_rad_s2", "rad/s^2"), ("_rad_s", "rad/s"), ("_rpm", "rpm"), ("_nm", "N*m"))
+#: The unit of a name without one: a count, an index, a ratio, a class, a bit set.
 _DIMENSIONLESS = "1"
-#: ``dpdtheta_max_bar_deg`` is a rate (bar per deg), the knock integral a product (bar deg).
-_UNIT_EXCEPTIONS = {"dpdtheta_max_bar_deg": "bar/deg"}
 
 
 def unit_of(name: str) -> str:
-    """The unit of a crankpress field name from its ending (``pmax_bar`` -> ``bar``,
-    ``omega_rad_s`` -> ``rad/s``); ``"1"`` for a count, index, ratio or class.
+    """The unit of a crankpress field name: a per-cycle figure's is the one the results bus gives
+    it (:func:`crankpress.process.can_results.figure_encoding`, by the unit its name ends in),
+    a trace's by its ending (``omega_rad_s`` -> ``rad/s``); ``"1"`` for a count, class or ratio.
 
     Examples
     --------
-    >>> unit_of("knock_integral_bar_deg"), unit_of("dpdtheta_max_bar_deg"), unit_of("flags")
-    ('bar*deg', 'bar/deg', '1')
+    >>> unit_of("pmax_bar"), unit_of("dpdtheta_max_bar_deg"), unit_of("alpha_rad_s2"), unit_of("flags")
+    ('bar', 'bar/deg', 'rad/s^2', '1')
     """
-    if name in _UNIT_EXCEPTIONS:
-        return _UNIT_EXCEPTIONS[name]
-    for ending, unit in _UNIT_SUFFIXES:
+    for ending, unit in _TRACE_UNITS:
         if name.endswith(ending):
             return unit
-    return _DIMENSIONLESS
+    try:
+        return figure_encoding(name).unit or _DIMENSIONLESS
+    except ResultsCanError:
+        return _DIMENSIONLESS
 
 
 @dataclasses.dataclass
