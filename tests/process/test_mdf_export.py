@@ -249,7 +249,11 @@ def test_refuses_an_existing_output_the_input_and_a_file_that_is_no_recording(fi
     bad.write_bytes(b"not an mcap file at all" * 10)
     with pytest.raises(RecordingError, match="bad.mcap"):
         export_mdf4(bad, tmp_path / "bad.mf4")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap"]  # no output, no temporary file left
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((d / "raw.mcap").read_bytes()[:200_000])  # a crash: no summary at the end
+    with pytest.raises(RecordingError, match="cut.mcap.*crankpress recover"):
+        export_mdf4(cut, tmp_path / "cut.mf4")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap", "cut.mcap"]  # no output, no temporary file
     export_mdf4(d / "der.mcap", d / "raw.mf4", overwrite=True)
     with MDF(d / "raw.mf4") as mdf:
         assert "pressure" in [g.channel_group.acq_name for g in mdf.groups]
@@ -264,3 +268,19 @@ def test_a_recording_with_only_a_cycle_less_crank_writes_no_empty_groups(tmp_pat
         assert "encoder deg" in names
         assert all(g.channel_group.cycles_nr > 0 for g in mdf.groups)
     assert "encoder deg" in summary
+
+
+def test_a_partly_indicated_engine_names_its_pressure_columns_by_cylinder(tmp_path):
+    """Four cylinders, only cylinder 3 indicated: the one pressure column and cycle group are cylinder 3's."""
+    cfg = FOUR_CYL.replace(adc={"channels": ("p_cyl3", "p_man")})
+    record(SimTestBed(config=cfg, speed_rpm=1300, load_nm=20, cycles=4, seed=2), tmp_path / "r.mcap", progress=False)
+    process_recording(tmp_path / "r.mcap", tmp_path / "p.mcap", progress=False)
+    export_mdf4(tmp_path / "p.mcap", tmp_path / "p.mf4")
+    cp = _blocks(tmp_path / "p.mcap", "/derived/pressure")
+    with MDF(tmp_path / "p.mf4") as mdf:
+        names = [g.channel_group.acq_name for g in mdf.groups]
+        assert [n for n in names if n.startswith("cycles")] == ["cycles cylinder 3"]
+        g = _group(mdf, "pressure")
+        assert [ch.name for ch in mdf.groups[g].channels] == ["crank_angle", "cycle", "pressure_cyl3_bar"]
+        np.testing.assert_array_equal(mdf.get("pressure_cyl3_bar", group=g).samples,
+                                      np.concatenate([b.pressure_bar[:, 0] for b in cp]))
