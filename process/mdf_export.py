@@ -35,7 +35,7 @@ from .derived import sha256_of
 from .edges import counter_origin_from_metadata, edges_init, edges_step
 from .tooth_map import origin_ticks
 
-__all__ = ["export_mdf4", "unit_of", "CYCLE_FIELDS", "FLUSH_BYTES", "MDF_VERSION", "WHAT"]
+__all__ = ["export_mdf4", "unit_of", "CYCLE_FIELDS", "CAN_PAYLOAD_BYTES", "FLUSH_BYTES", "MDF_VERSION", "WHAT"]
 
 #: The MDF version written (4.10: virtual masters, deflate; read by every current MDF4 tool).
 MDF_VERSION = "4.10"
@@ -43,6 +43,8 @@ MDF_VERSION = "4.10"
 FLUSH_BYTES = 8 << 20
 #: What the output is, in the output-safety messages.
 WHAT = "an MDF4 file"
+#: Bytes of the ``data`` channel of a CAN frame group (CAN FD's largest payload; classic frames zero-padded).
+CAN_PAYLOAD_BYTES = 64
 #: The :class:`~crankpress.recording.blocks.CycleMetrics` fields of a per-cycle group, in the
 #: block's order: every numeric field (``cycle`` is the group's master; ``source``, the text
 #: "measured" or the model's name, is the group's comment).
@@ -162,6 +164,8 @@ class _Exporter:
             self._counter(topic, block)
         elif isinstance(block, B.ToothBlock):
             self._tooth(topic, block)
+        elif isinstance(block, B.CanFrameBlock):
+            self._can(topic, block)
         elif isinstance(block, B.Setpoint):
             g = self.group((topic,), "setpoint", f"{topic}: the test bed's set points (mode in the header's metadata)",
                            self.time, [_Column("speed_rpm", "rpm"), _Column("load_nm", "N*m")])
@@ -229,6 +233,25 @@ class _Exporter:
                         _Column(f"{wheel}_tooth", "1", "tooth number (0 = the first recorded)")])
         g.add(ticks / b.timer_hz, [np.asarray(b.ticks), np.asarray(b.gap),
                                    np.arange(b.first_tooth, b.first_tooth + len(b), dtype=np.int64)])
+
+    def _can(self, topic: str, b: B.CanFrameBlock) -> None:
+        n = len(b)
+        dlc = np.asarray(b.dlc, np.int64)
+        if not n:
+            return
+        if dlc.max() > CAN_PAYLOAD_BYTES:
+            raise ValueError(f"{topic}: a CAN frame longer than {CAN_PAYLOAD_BYTES} bytes (dlc {dlc.max()})")
+        data = np.zeros((n, CAN_PAYLOAD_BYTES), np.uint8)
+        start = np.cumsum(dlc) - dlc
+        row = np.repeat(np.arange(n), dlc)
+        data[row, np.arange(row.size) - np.repeat(start, dlc)] = b.data
+        g = self.group((topic,), f"can {topic.rsplit('/', 1)[-1]}", f"{topic}: the CAN frames as received; time = "
+                       "receive time on the receiver's clock since the stream's first frame", self.time,
+                       [_Column("arbitration_id", "1", "11 or 29 bit identifier"), _Column("dlc", "byte"),
+                        _Column("is_fd", "1"), _Column("is_extended", "1", "1: a 29-bit identifier"),
+                        _Column("data", "1", f"the payload, zero-padded to {CAN_PAYLOAD_BYTES} bytes")])
+        g.add(np.asarray(b.timestamp_s, np.float64), [np.asarray(b.arbitration_id), np.asarray(b.dlc),
+                                                       np.asarray(b.is_fd), np.asarray(b.is_extended), data])
 
     def _kinematics(self, topic: str, b: B.Kinematics) -> None:
         names = ("t_s", "omega_rad_s", "alpha_rad_s2", "omega_raw_rad_s", "alpha_raw_rad_s2")

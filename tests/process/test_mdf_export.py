@@ -218,7 +218,16 @@ def test_tooth_wheel_ticks_exact_on_their_time(files):
         assert np.median(dt) == pytest.approx(6 / (360 * 1500 / 60), rel=0.02)
         gaps = s.timestamps[np.concatenate([b.gap for b in teeth]).astype(bool)]
         assert np.median(np.diff(gaps)) == pytest.approx(60 / 1500, rel=0.01)
-    assert "/raw/can/" in summaries["teeth"] and "not exported" in summaries["teeth"]
+        frames = _blocks(d / "teeth.mcap", "/raw/can/can0")
+        g = _group(mdf, "can can0")
+        ids = mdf.get("arbitration_id", group=g)
+        assert np.array_equal(ids.samples, np.concatenate([b.arbitration_id for b in frames]))
+        np.testing.assert_array_equal(ids.timestamps, np.concatenate([b.timestamp_s for b in frames]))
+        data, dlc = mdf.get("data", group=g).samples, mdf.get("dlc", group=g).samples
+        payloads = [p for b in frames for p in b.payloads()]
+        assert data.shape == (len(payloads), 64) and [len(p) for p in payloads] == list(dlc)
+        assert all(bytes(row[:n]) == p and not row[n:].any() for row, n, p in zip(data, dlc, payloads, strict=True))
+    assert "can can0" in summaries["teeth"]
 
 
 def test_written_in_many_small_appends_reads_back_the_same(files, monkeypatch):
