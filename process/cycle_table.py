@@ -1,0 +1,369 @@
+"""The per-cycle result table: one row per cycle x cylinder of a processed recording, on pyarrow.
+
+:func:`cycle_table` turns a derived recording's ``/derived/cycles`` into a
+:class:`pyarrow.Table`: the recording's name, its source's SHA-256, the operating point
+(``speed_rpm``, ``load_nm`` of its ``test_point`` metadata) and every field of
+:class:`~crankpress.recording.blocks.CycleMetrics` in the block's order (a field added to the
+block appears without a change here): integers (``cycle``, ``cylinder``, the ``flags`` bit set of
+:class:`~crankpress.recording.blocks.CycleFlag`, the ``combustion`` value of
+:class:`~crankpress.recording.blocks.CombustionClass`) as int64, figures as float64, ``source``
+as a string. With a ``crankpress predict`` output its figures join on (cycle, cylinder) as
+``reconstructed_<field>``. The schema carries :data:`TABLE_VERSION` and each column's unit.
+
+A campaign is a Parquet dataset partitioned by recording (hive layout),
+``ROOT/cycles/recording=<key>/part-0.parquet`` (:func:`write_partition`), with the failures
+of a batch in ``ROOT/failures.parquet`` (:func:`write_failures`); :func:`read_campaign` reads it.
+
+:func:`trace_table` is the angle-domain traces in long form (one row per cycle x cylinder x crank
+angle); :func:`write_table` writes either table as one Parquet or CSV file (``crankpress export``).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import time
+import urllib.parse
+from collections.abc import Iterable
+from dataclasses import fields
+from pathlib import Path
+
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
+
+__all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
+           "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
+           "partition_path", "read_campaign", "FAILURES_NAME", "trace_table", "TRACE_COLUMNS", "TABLE_FORMATS",
+           "write_table", "missing_data"]
+
+#: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
+#: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
+TABLE_VERSION = 1
+#: The schema metadata key of :data:`TABLE_VERSION`.
+VERSION_KEY = b"crankpress.cycle_table_version"
+#: Where a derived recording keeps its CycleMetrics, and where a prediction keeps the reconstruction's.
+CYCLES_TOPIC = "/derived/cycles"
+PREDICTED_CYCLES_TOPIC = "/model/cycles"
+#: Prefix of a prediction's columns.
+RECONSTRUCTED_PREFIX = "reconstructed_"
+#: The columns a prediction joins on.
+KEY_FIELDS = ("cycle", "cylinder")
+#: The enumerations of integer fields (field metadata ``enum``).
+_ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {"flags": CycleFlag, "combustion": CombustionClass}
+#: The columns of :func:`trace_table`: name -> (type, unit).
+TRACE_COLUMNS = {"recording": (pa.string(), ""), "cycle": (pa.int64(), ""), "cylinder": (pa.int64(), ""),
+                 "theta_deg": (pa.float64(), "deg"), "pressure_bar": (pa.float64(), "bar"),
+                 "omega_rad_s": (pa.float64(), "rad/s"), "alpha_rad_s2": (pa.float64(), "rad/s^2")}
+#: The file formats of :func:`write_table` (their suffixes: :class:`~crankpress.recording.output.OutputKind`).
+TABLE_FORMATS = ("parquet", "csv")
+#: The failures table of a batch, beside ``cycles/``.
+FAILURES_NAME = "failures.parquet"
+_PART_NAME = "part-0.parquet"
+
+
+def _kind(field_type: object) -> pa.DataType:
+    """The arrow type of a CycleMetrics field of annotation ``field_type``."""
+    if field_type in ("int", int):
+        return pa.int64()
+    if field_type in ("float", float):
+        return pa.float64()
+    if field_type in ("str", str):
+        return pa.string()
+    raise TypeError(f"CycleMetrics field type {field_type!r} has no column type in process/cycle_table.py")
+
+
+def _unit(name: str, kind: pa.DataType) -> str:
+    """The unit of a figure, by the unit its name ends in (:func:`~crankpress.process.can_results.figure_encoding`)."""
+    if not pa.types.is_floating(kind):
+        return ""
+    from .can_results import ResultsCanError, figure_encoding
+
+    try:
+        return figure_encoding(name).unit
+    except ResultsCanError:
+        return ""
+
+
+def _field(name: str, kind: pa.DataType, unit: str = "", description: str = "") -> pa.Field:
+    meta = {}
+    if unit:
+        meta[b"unit"] = unit.encode()
+    if description:
+        meta[b"description"] = description.encode()
+    return pa.field(name, kind, metadata=meta or None)
+
+
+def _metric_fields(prefix: str = "", skip: Iterable[str] = ()) -> list[pa.Field]:
+    out = []
+    for f in fields(CycleMetrics):
+        if f.name in skip:
+            continue
+        kind = _kind(f.type)
+        values = _ENUMS.get(f.name)
+        desc = (f"{values.__name__} ({'bit set' if issubclass(values, enum.IntFlag) else 'value'}: "
+                + ", ".join(f"{int(m)} {m.name}" for m in values) + ")") if values else ""
+        out.append(_field(prefix + f.name, kind, _unit(f.name, kind), desc))
+    return out
+
+
+def table_schema(*, predicted: bool = False) -> pa.Schema:
+    """The table's schema (:data:`TABLE_VERSION` in its metadata, each figure's unit in its field's)."""
+    head = [_field("recording", pa.string(), description="the recording's partition key (recording_key)"),
+            _field("source_sha256", pa.string(), description="SHA-256 of the raw recording processed"),
+            _field("speed_rpm", pa.float64(), "rpm", "the test point's speed (NaN: not stated)"),
+            _field("load_nm", pa.float64(), "N m", "the test point's load (NaN: not stated)")]
+    cols = head + _metric_fields()
+    if predicted:
+        cols += _metric_fields(RECONSTRUCTED_PREFIX, skip=KEY_FIELDS)
+    return pa.schema(cols, metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+
+
+def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict, set[str]]:
+    """The CycleMetrics of ``topic`` in (cycle, cylinder) order, the metadata and the topics of ``path``."""
+    from ..recording.reader import open_recording
+
+    rec = open_recording(path)
+    rows = [b for _, _, b in rec.iter_messages([topic]) if isinstance(b, CycleMetrics)]
+    rows.sort(key=lambda b: (b.cycle, b.cylinder))
+    return rows, rec.metadata, {t.topic for t in rec.topics()}
+
+
+def missing_data(path: str | Path, topics: set[str], what: str, topic: str) -> str:
+    """The error of a recording ``path`` (with ``topics``) that has no ``topic`` (``what`` it holds):
+    a raw recording (process it first), a prediction (export its processed recording), or one
+    processed without cylinder pressure."""
+    head = f"{path}: no {what} (no {topic} messages)"
+    if PREDICTED_CYCLES_TOPIC in topics:
+        return (f"{head}; it is a `crankpress predict` output: export the processed recording it was made "
+                "from, with --prediction for its reconstructed figures")
+    if any(t.startswith("/derived/") for t in topics):
+        return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "
+                "recording); process a recording with pressure channels (`crankpress process`)")
+    return f"{head}; it is a raw recording: process it first (`crankpress process {Path(path).name}`)"
+
+
+def _number(value: object) -> float:
+    """A metadata number as float (NaN when missing or not a number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return math.nan
+    return float(value)
+
+
+def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | None = None,
+                predicted: str | Path | None = None) -> pa.Table:
+    """The per-cycle table of a processed recording: one row per cycle x cylinder, in cycle order.
+
+    Parameters
+    ----------
+    derived : str or Path
+        A processed recording (``crankpress process``).
+    recording : str
+        The ``recording`` column (in a campaign, :func:`recording_key`).
+    source_sha256 : str, optional
+        The raw recording's SHA-256; None: the derived file's provenance ``source_sha256``.
+    predicted : str or Path, optional
+        A ``crankpress predict`` output of ``derived``: its CycleMetrics join on (cycle, cylinder) as
+        ``reconstructed_<field>`` (NaN, or null for integers and strings, where it has no row).
+
+    Raises
+    ------
+    ValueError
+        ``derived`` has no ``/derived/cycles`` (a raw recording: process it first), or ``predicted``
+        no ``/model/cycles``.
+    """
+    rows, metadata, topics = _read_metrics(derived, CYCLES_TOPIC)
+    if not rows:
+        raise ValueError(missing_data(derived, topics, "per-cycle figures", CYCLES_TOPIC))
+    tp = metadata.get("test_point") or {}
+    prov = metadata.get("provenance") or {}
+    if source_sha256 is None:
+        sha = prov.get("source_sha256")
+        source_sha256 = sha if isinstance(sha, str) else None
+    schema = table_schema(predicted=predicted is not None)
+    n = len(rows)
+    columns: dict[str, list] = {"recording": [recording] * n, "source_sha256": [source_sha256] * n,
+                                "speed_rpm": [_number(tp.get("speed_rpm"))] * n,
+                                "load_nm": [_number(tp.get("load_nm"))] * n}
+    names = [f.name for f in fields(CycleMetrics)]
+    for name in names:
+        columns[name] = [getattr(b, name) for b in rows]
+    if predicted is not None:
+        pred_rows, _, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
+        if not pred_rows:
+            raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
+                             "expected a `crankpress predict` output")
+        by_key = {(b.cycle, b.cylinder): b for b in pred_rows}
+        matched = [by_key.get((b.cycle, b.cylinder)) for b in rows]
+        for name in names:
+            if name in KEY_FIELDS:
+                continue
+            missing = math.nan if schema.field(RECONSTRUCTED_PREFIX + name).type == pa.float64() else None
+            columns[RECONSTRUCTED_PREFIX + name] = [missing if p is None else getattr(p, name) for p in matched]
+    return pa.Table.from_pydict(columns, schema=schema)
+
+
+def recording_key(path: Path, inputs_root: Path) -> str:
+    """The partition name of recording ``path``: its path relative to ``inputs_root`` (the common
+    folder of a batch's inputs) without its suffix, "/" written "__" (``runs/a/p1.mcap`` under
+    ``runs`` -> ``a__p1``); unique within a batch.
+
+    Raises
+    ------
+    ValueError
+        ``path`` does not lie under ``inputs_root``.
+    """
+    path, root = Path(path), Path(inputs_root)
+    try:
+        rel = path.relative_to(root) if path.is_absolute() == root.is_absolute() else \
+            path.resolve().relative_to(root.resolve())
+    except ValueError:
+        raise ValueError(f"{path} is not under the inputs' folder {root}; pass the common folder of the "
+                         "inputs") from None
+    return "__".join(rel.with_suffix("").parts)
+
+
+def partition_path(root: str | Path, recording: str) -> Path:
+    """``root/cycles/recording=<recording>/part-0.parquet`` (the name URI-escaped, as pyarrow reads it back)."""
+    return Path(root) / "cycles" / f"recording={urllib.parse.quote(recording, safe='')}" / _PART_NAME
+
+
+def _write_atomic(table: pa.Table, path: Path) -> Path:
+    """Write ``table`` to ``path`` through a temporary name in its folder, then rename (replacing)."""
+    from ..recording.output import temp_name
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(temp_name(path.name, os.urandom(4).hex(), hidden=True))
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_partition(table: pa.Table, root: str | Path, recording: str) -> Path:
+    """Write one recording's :func:`cycle_table` as its partition of the campaign at ``root``
+    (:func:`partition_path`, replacing an older one), atomically; returns the file.
+
+    The ``recording`` column is left out of the file: the partition's folder name carries it
+    (``pyarrow.dataset.dataset(root / "cycles", partitioning="hive")`` and
+    ``pandas.read_parquet(root / "cycles")`` restore it; :func:`read_campaign` as a string always).
+    """
+    if "recording" in table.column_names:
+        table = table.drop_columns(["recording"])
+    return _write_atomic(table, partition_path(root, recording))
+
+
+def write_failures(rows: Iterable[tuple[str | Path, str] | tuple[str | Path, str, float]], root: str | Path) -> Path:
+    """Write a batch's failures as ``root/failures.parquet`` (columns ``path``, ``reason`` and
+    ``time``: UTC, when it failed; rows of (path, reason) get the time of the call); returns the file."""
+    now = time.time()
+    paths, reasons, times = [], [], []
+    for row in rows:
+        paths.append(str(row[0]))
+        reasons.append(str(row[1]))
+        times.append(float(row[2]) if len(row) > 2 else now)  # type: ignore[misc]
+    schema = pa.schema([pa.field("path", pa.string()), pa.field("reason", pa.string()),
+                        pa.field("time", pa.timestamp("us", tz="UTC"))],
+                       metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+    table = pa.Table.from_pydict({"path": paths, "reason": reasons,
+                                  "time": [int(round(t * 1e6)) for t in times]}, schema=schema)
+    return _write_atomic(table, Path(root) / FAILURES_NAME)
+
+
+def read_campaign(root: str | Path) -> pa.Table:
+    """Every recording's rows of the campaign at ``root`` (:func:`write_partition`), ``recording``
+    as a string column (also for names that look like numbers)."""
+    import pyarrow.dataset as ds  # type: ignore[import-untyped]
+
+    part = ds.partitioning(pa.schema([pa.field("recording", pa.string())]), flavor="hive")
+    return ds.dataset(Path(root) / "cycles", format="parquet", partitioning=part).to_table()
+
+
+def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
+    """The angle-domain traces of a processed recording in long form: one row per cycle x indicated
+    cylinder x crank angle (:data:`TRACE_COLUMNS`), in cycle, cylinder and angle order.
+
+    ``theta_deg`` is the convention-frame crank angle of each sample, ``pressure_bar`` the cylinder's
+    pegged pressure (``/derived/pressure``), ``omega_rad_s`` and ``alpha_rad_s2`` the crank speed and
+    acceleration at that angle (``/derived/kinematics``; the same for every cylinder of a cycle): the
+    arrays of :func:`~crankpress.process.dataset.load_cycles` for the cycles it keeps, and also the
+    cycles it leaves out (clipped, without kinematics). Where the crank kinematics do not cover a sample
+    (an angle-domain import has none at all) they are NaN.
+
+    Raises
+    ------
+    ValueError
+        ``derived`` has no ``/derived/pressure`` (a raw recording, or one processed without pressure).
+    """
+    import numpy as np
+
+    from ..recording import blocks as B
+    from ..recording.reader import open_recording
+    from .dataset import _indicated, kinematics_on_grid
+
+    rec = open_recording(derived)
+    kin: list[B.Kinematics] = []
+    pressure: dict[int, B.CylinderPressure] = {}
+    metric_rows: dict[int, dict[int, B.CycleMetrics]] = {}
+    for _, _, b in rec.iter_messages(["/derived/kinematics", "/derived/pressure", CYCLES_TOPIC]):
+        if isinstance(b, B.Kinematics):
+            kin.append(b)
+        elif isinstance(b, B.CylinderPressure):
+            pressure[b.cycle] = b
+        elif isinstance(b, CycleMetrics):
+            metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
+    if not pressure:
+        raise ValueError(missing_data(derived, {t.topic for t in rec.topics()}, "cylinder pressures",
+                                      "/derived/pressure"))
+    blocks = [pressure[k] for k in sorted(pressure)]
+    step = blocks[0].step_deg
+    n, n_cyl = blocks[0].pressure_bar.shape
+    cylinders = _indicated((rec.metadata.get("provenance") or {}).get("indicated_cylinders"), metric_rows, n_cyl)
+    theta = np.stack([b.theta0_deg + step * np.arange(n) for b in blocks])  # (cycles, n)
+    p = np.stack([b.pressure_bar for b in blocks])  # (cycles, n, cylinders)
+    omega = np.full(theta.shape, np.nan)
+    alpha = np.full(theta.shape, np.nan)
+    if kin:
+        lo, w, a = kinematics_on_grid(kin, step)
+        for i, b in enumerate(blocks):
+            idx = int(round(b.theta0_deg / step)) - lo + np.arange(n)
+            ok = (idx >= 0) & (idx < w.shape[0])
+            omega[i, ok], alpha[i, ok] = w[idx[ok]], a[idx[ok]]
+    n_rows = theta.size * n_cyl
+    columns = {
+        "recording": pa.repeat(recording, n_rows),
+        "cycle": np.repeat(np.array([b.cycle for b in blocks], dtype=np.int64), n * n_cyl),
+        "cylinder": np.tile(np.repeat(np.array(cylinders, dtype=np.int64), n), len(blocks)),
+        "theta_deg": np.repeat(theta[:, None, :], n_cyl, axis=1).ravel(),
+        "pressure_bar": p.transpose(0, 2, 1).ravel(),
+        "omega_rad_s": np.repeat(omega[:, None, :], n_cyl, axis=1).ravel(),
+        "alpha_rad_s2": np.repeat(alpha[:, None, :], n_cyl, axis=1).ravel(),
+    }
+    schema = pa.schema([_field(name, kind, unit) for name, (kind, unit) in TRACE_COLUMNS.items()],
+                       metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
+    return pa.Table.from_pydict(columns, schema=schema)
+
+
+def write_table(table: pa.Table, path: str | Path, *, fmt: str, inputs: Iterable[str | Path] = (),
+                overwrite: bool = False) -> Path:
+    """Write ``table`` as one file of format ``fmt`` (:data:`TABLE_FORMATS`: Parquet with its schema,
+    units and version; CSV with a header line, NaN as ``nan``, a missing value empty) at ``path``,
+    atomically and never over an input or, without ``overwrite``, an existing file."""
+    from ..recording.output import OutputKind, atomic_output
+
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"format {fmt!r}: expected one of {', '.join(TABLE_FORMATS)}")
+    what = OutputKind.PARQUET if fmt == "parquet" else OutputKind.CSV
+    with atomic_output(path, inputs=inputs, overwrite=overwrite, what=what) as tmp:
+        if fmt == "parquet":
+            pq.write_table(table, tmp)
+        else:
+            import pyarrow.csv as pcsv  # type: ignore[import-untyped]
+
+            pcsv.write_csv(table, tmp)
+    return Path(path)
