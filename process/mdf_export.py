@@ -28,7 +28,7 @@ import numpy as np
 from .. import __version__
 from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, TOOTH_PREFIX, RecordingInfo
-from ..recording.output import atomic_output, check_output
+from ..recording.output import OutputKind, atomic_output, check_output
 from ..recording.reader import open_recording
 from .can_results import ResultsCanError, figure_encoding
 from .derived import sha256_of
@@ -41,8 +41,8 @@ __all__ = ["export_mdf4", "unit_of", "CYCLE_FIELDS", "CAN_PAYLOAD_BYTES", "FLUSH
 MDF_VERSION = "4.10"
 #: Bytes of samples a channel group gathers before they are appended to the file.
 FLUSH_BYTES = 8 << 20
-#: What the output is, in the output-safety messages.
-WHAT = "an MDF4 file"
+#: What the output is, in the output-safety messages ("crankpress never overwrites an MDF4 file").
+WHAT = OutputKind.MDF4
 #: Bytes of the ``data`` channel of a CAN frame group (CAN FD's largest payload; classic frames zero-padded).
 CAN_PAYLOAD_BYTES = 64
 #: The :class:`~crankpress.recording.blocks.CycleMetrics` fields of a per-cycle group, in the
