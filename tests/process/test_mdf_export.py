@@ -293,3 +293,32 @@ def test_a_partly_indicated_engine_names_its_pressure_columns_by_cylinder(tmp_pa
         assert [ch.name for ch in mdf.groups[g].channels] == ["crank_angle", "cycle", "pressure_cyl3_bar"]
         np.testing.assert_array_equal(mdf.get("pressure_cyl3_bar", group=g).samples,
                                       np.concatenate([b.pressure_bar[:, 0] for b in cp]))
+
+
+def test_a_prediction_exports_its_model_topics_as_model_groups(files, tmp_path):
+    """A file laid out as `crankpress predict` writes it (/model/merged, /model/cycles): groups prefixed `model`."""
+    from dataclasses import replace
+
+    from crankpress.recording.recorder import Recorder
+
+    d, _ = files
+    rec = open_recording(d / "der.mcap")
+    meta = {k: v for k, v in rec.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
+    meta["prediction"] = {"model": "m.json", "recording": "der.mcap"}
+    merged = _blocks(d / "der.mcap", "/derived/merged")
+    cycles = [replace(m, source="narx", pmax_bar=m.pmax_bar + 1.0) for m in _blocks(d / "der.mcap", "/derived/cycles")]
+    with Recorder(tmp_path / "pred.mcap", meta) as out:
+        for b in merged:
+            out.write(b, "/model/merged")
+        for m in cycles:
+            out.write(m, "/model/cycles")
+    summary = export_mdf4(tmp_path / "pred.mcap", tmp_path / "pred.mf4")
+    assert "model merged" in summary
+    with MDF(tmp_path / "pred.mf4") as mdf:
+        g = _group(mdf, "model cycles cylinder 3")
+        assert "source narx" in mdf.groups[g].channel_group.comment
+        np.testing.assert_array_equal(mdf.get("pmax_bar", group=g).samples,
+                                      [m.pmax_bar for m in cycles if m.cylinder == 3])
+        s = mdf.get("pressure_merged_bar", group=_group(mdf, "model merged"))
+        np.testing.assert_array_equal(s.samples, np.concatenate([b.pressure_bar for b in merged]))
+        assert _master(mdf, _group(mdf, "model merged")).sync_type == v4c.SYNC_TYPE_ANGLE
