@@ -348,7 +348,7 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
             mdf.save(f, compression=1)
     finally:
         mdf.close()
-    groups = "; ".join(f"{g.acq_name} ({len(g.columns)} channels x {g.samples} samples on "
+    groups = "; ".join(f"{g.acq_name} ({len(g.columns)} channels x {g.samples} sample{'s' * (g.samples != 1)} on "
                        f"{g.master[0]})" for g in ex.groups.values())
     notes = []
     if info.is_processed:
@@ -360,8 +360,12 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
     if ex.skipped:
         notes.append("not exported: " + ", ".join(f"{t} ({n} messages)" for t, n in sorted(ex.skipped.items())))
     size_mb = dst.stat().st_size / 1e6
-    kind = "processed" if info.is_processed else (info.kind.value if info.kind is not None else "recording")
-    return (f"wrote {dst} (MDF {MDF_VERSION}, {size_mb:.1f} MB, in {time.perf_counter() - start:.1f} s) from the "
-            f"{kind} {src.name}: {len(ex.groups)} channel groups: {groups or 'none (no data)'}"
+    if info.is_processed or info.kind is None:
+        prediction = any(t.startswith("/model/") for t in info.topics)
+        kind = "a processed recording" if info.is_processed else "a prediction" if prediction else "a recording"
+    else:
+        kind = f"a raw {info.kind.value.replace('_', '-')} recording"
+    return (f"wrote {dst} (MDF {MDF_VERSION}, {size_mb:.1f} MB, in {time.perf_counter() - start:.1f} s) from "
+            f"{src.name} ({kind}): {len(ex.groups)} channel groups: {groups or 'none (no data)'}"
             + "".join(f"; {n}" for n in notes) + ".")
 

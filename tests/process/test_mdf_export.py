@@ -200,7 +200,7 @@ def test_angle_domain_import_exports_its_samples_on_the_files_angle_axis(files):
         np.testing.assert_allclose(s.samples, np.concatenate([b.values("p_cyl2") for b in adc]), rtol=1e-12)
         assert np.array_equal(mdf.get("p_cyl2", group=g, raw=True).samples, np.concatenate([b.codes[:, 1]
                                                                                              for b in adc]))
-    assert "angle_domain" in summaries["angle"]
+    assert "from angle.mcap (a raw angle-domain recording)" in summaries["angle"]
 
 
 def test_tooth_wheel_ticks_exact_on_their_time(files):
@@ -313,7 +313,7 @@ def test_a_prediction_exports_its_model_topics_as_model_groups(files, tmp_path):
         for m in cycles:
             out.write(m, "/model/cycles")
     summary = export_mdf4(tmp_path / "pred.mcap", tmp_path / "pred.mf4")
-    assert "model merged" in summary
+    assert "from pred.mcap (a prediction)" in summary and "model merged" in summary
     with MDF(tmp_path / "pred.mf4") as mdf:
         g = _group(mdf, "model cycles cylinder 3")
         assert "source narx" in mdf.groups[g].channel_group.comment
