@@ -33,6 +33,7 @@ from ..recording.reader import open_recording
 from .can_results import ResultsCanError, figure_encoding
 from .derived import sha256_of
 from .edges import counter_origin_from_metadata, edges_init, edges_step
+from .state import evolve
 from .tooth_map import origin_ticks
 
 __all__ = ["export_mdf4", "unit_of", "CYCLE_FIELDS", "CAN_PAYLOAD_BYTES", "FLUSH_BYTES", "MDF_VERSION", "WHAT"]
@@ -149,6 +150,7 @@ class _Exporter:
         self.axis = info.angle_axis
         self.adc_rows = 0
         self.skipped: dict[str, int] = {}
+        self.lost_edges: dict[str, int] = {}
         self.cylinders = list(info.provenance.get("indicated_cylinders") or [])
 
     def group(self, key: tuple, acq_name: str, comment: str, master: tuple[str, int], columns: list[_Column]) -> _Group:
@@ -209,6 +211,10 @@ class _Exporter:
         self.adc_rows += n
 
     def _counter(self, topic: str, b: B.CounterBlock) -> None:
+        expected = (self.edges.next_edge or {}).get(b.channel, 0)
+        if b.first_edge > expected:  # lost blocks: the edges that arrived keep their times (unwrapped across the gap)
+            self.lost_edges[topic] = self.lost_edges.get(topic, 0) + b.first_edge - expected
+            self.edges = evolve(self.edges, next_edge={**(self.edges.next_edge or {}), b.channel: b.first_edge})
         self.edges, e = edges_step(self.edges, b)
         g = self.group((topic,), f"encoder {b.channel}", f"{topic}: {b.kind.name.lower()} counter, {b.bits} bit at "
                        f"{b.timebase_hz:g} Hz; time = unwrapped ticks since the start trigger / timebase",
@@ -357,6 +363,9 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
                      f"{raw or '(not named)'}; export that file for them")
     if truth:
         notes.append(f"the simulator's truth ({', '.join(truth)}) is not exported")
+    if ex.lost_edges:
+        notes.append("edges lost in the recording (the edge numbers jump there): "
+                     + ", ".join(f"{t} {n}" for t, n in sorted(ex.lost_edges.items())))
     if ex.skipped:
         notes.append("not exported: " + ", ".join(f"{t} ({n} messages)" for t, n in sorted(ex.skipped.items())))
     size_mb = dst.stat().st_size / 1e6

@@ -263,8 +263,11 @@ def test_refuses_an_existing_output_the_input_and_a_file_that_is_no_recording(fi
     with pytest.raises(RecordingError, match="cut.mcap.*crankpress recover"):
         export_mdf4(cut, tmp_path / "cut.mf4")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap", "cut.mcap"]  # no output, no temporary file
-    export_mdf4(d / "der.mcap", d / "raw.mf4", overwrite=True)
-    with MDF(d / "raw.mf4") as mdf:
+    assert (d / "raw.mf4").read_bytes() == before
+    out = tmp_path / "out.mf4"
+    out.write_bytes(before)
+    export_mdf4(d / "der.mcap", out, overwrite=True)
+    with MDF(out) as mdf:
         assert "pressure" in [g.channel_group.acq_name for g in mdf.groups]
 
 
@@ -322,3 +325,26 @@ def test_a_prediction_exports_its_model_topics_as_model_groups(files, tmp_path):
         s = mdf.get("pressure_merged_bar", group=_group(mdf, "model merged"))
         np.testing.assert_array_equal(s.samples, np.concatenate([b.pressure_bar for b in merged]))
         assert _master(mdf, _group(mdf, "model merged")).sync_type == v4c.SYNC_TYPE_ANGLE
+
+
+def test_a_recording_that_lost_a_counter_block_exports_the_rest_on_their_times(files, tmp_path):
+    """A lost /raw/encoder/deg block: the edges around it keep their edge numbers and times, the summary says so."""
+    from crankpress.recording.recorder import Recorder
+
+    d, _ = files
+    rec = open_recording(d / "raw.mcap")
+    lost = rec.blocks("/raw/encoder/deg")[2]
+    with Recorder(tmp_path / "lossy.mcap", rec.metadata) as out:
+        for topic, _, b in rec.iter_messages(["/raw/encoder/rev", "/raw/encoder/deg"]):
+            if b.first_edge != lost.first_edge or topic != "/raw/encoder/deg":
+                out.write(b, topic)
+    summary = export_mdf4(tmp_path / "lossy.mcap", tmp_path / "lossy.mf4")
+    assert f"/raw/encoder/deg {len(lost)}" in summary
+    with MDF(d / "raw.mf4") as whole, MDF(tmp_path / "lossy.mf4") as mdf:
+        a = whole.get("deg_ticks", group=_group(whole, "encoder deg"))
+        b = mdf.get("deg_ticks", group=_group(mdf, "encoder deg"))
+        keep = ~np.isin(np.arange(a.samples.size), lost.first_edge + np.arange(len(lost)))
+        np.testing.assert_array_equal(b.samples, a.samples[keep])
+        np.testing.assert_array_equal(b.timestamps, a.timestamps[keep])
+        np.testing.assert_array_equal(mdf.get("deg_edge", group=_group(mdf, "encoder deg")).samples,
+                                      np.flatnonzero(keep))
