@@ -38,7 +38,7 @@ from .tooth_map import origin_ticks
 
 __all__ = ["export_mdf4", "unit_of", "CYCLE_FIELDS", "CAN_PAYLOAD_BYTES", "FLUSH_BYTES", "MDF_VERSION", "WHAT"]
 
-#: The MDF version written (4.10: virtual masters, deflate; read by every current MDF4 tool).
+#: The MDF version written (4.10: deflate-compressed data blocks; read by every current MDF4 tool).
 MDF_VERSION = "4.10"
 #: Bytes of samples a channel group gathers before they are appended to the file.
 FLUSH_BYTES = 8 << 20
