@@ -20,6 +20,7 @@ import dataclasses
 import json
 import time
 import xml.etree.ElementTree as ET
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -344,6 +345,10 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
     mdf = MDF(version=MDF_VERSION)
     try:
         mdf.header.comment = _header_comment(info, rec.metadata, src, sha256)
+        # a recording's times count from its trigger and it stores no wall-clock time: the header starts at the
+        # Unix epoch rather than at the moment of export (asammdf's default), which a reader would take for the
+        # measurement's start; the moment of export is in the file history block asammdf writes
+        mdf.header.start_time = datetime(1970, 1, 1, tzinfo=timezone.utc)
         ex = _Exporter(mdf, info)
         wanted = [t.topic for t in rec.topics() if not t.topic.startswith("/truth/")]
         truth = [t.topic for t in rec.topics() if t.topic.startswith("/truth/")]
