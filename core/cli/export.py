@@ -70,7 +70,7 @@ def run_export(args: argparse.Namespace) -> int:
                 raise ValueError(f"{flag}: an MDF4 file holds the whole recording (its traces, figures and "
                                  f"metadata); leave {flag} out, or choose --format parquet or csv")
         out = output_or_default(args, args.file, OutputKind.MDF4)
-        from ..process.mdf_export import export_mdf4  # type: ignore[import-not-found,unused-ignore]
+        from ..process.mdf_export import export_mdf4
 
         print(export_mdf4(args.file, out, overwrite=args.overwrite))
         return 0
