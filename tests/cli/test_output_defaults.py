@@ -38,6 +38,7 @@ DEFAULTS = {
     "train": (["train", "{d}/p.mcap", *TRAIN], "p_model.json"),
     "predict": (["predict", "--model", "{d}/m.json", "{d}/p.mcap"], "p_pred.mcap"),
     "plot": (["plot", "{d}/enc.json"], "enc_calibration.png"),
+    "export": (["export", "{d}/p.mcap"], "p_cycles.parquet"),
 }
 
 
@@ -118,7 +119,7 @@ def test_every_writing_command_takes_overwrite_and_an_optional_o():
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     writers = [n for n, p in sub.choices.items() if "-o" in p._option_string_actions]
     assert set(writers) >= {"record", "import", "recover", "sim-config", "engine-config", "calibrate", "process",
-                            "tdc", "train", "predict", "view", "study", "plot"}
+                            "tdc", "train", "predict", "view", "study", "plot", "export"}
     for name in writers:
         parser = sub.choices[name]
         assert "--overwrite" in parser._option_string_actions, name
