@@ -56,10 +56,13 @@ def command_named(argv: Sequence[str]) -> str | None:
     return None
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+def build_parser(only: str | None = None, *, later: bool = False) -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered; with ``only`` (a key of
-    :data:`COMMAND_MODULES`), that one alone."""
+    :data:`COMMAND_MODULES`), that one alone; with ``later`` (``crankpress --help``), the options
+    that import much added only when their command is parsed (:class:`~crankpress.cli.options.LaterCommands`)."""
     import argparse
+
+    from .options import LaterCommands
 
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -69,7 +72,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND",
+                                **({"action": LaterCommands} if later else {}))
     if only is not None:
         import importlib
 
@@ -238,18 +242,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(argv: Sequence[str] | None) -> int:
     """:func:`main` under its signal handlers: parse, run the command, report an error."""
-    import traceback
-
-    from ..recording.output import declare_output, reading
-    from .options import check_inputs, input_arguments, input_paths
-
     words = list(sys.argv[1:] if argv is None else argv)
     if [w for w in words if w != "--debug"] == ["--version"]:  # what the full parser says, without building it
         from .. import __version__
 
         print(f"crankpress {__version__}")
         return 0
-    parser = build_parser(command_named(words))
+    import traceback
+
+    from ..recording.output import declare_output, reading
+    from .options import check_inputs, input_arguments, input_paths
+
+    only = command_named(words)
+    parser = build_parser(only, later=only is None)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()

@@ -86,7 +86,7 @@ def _point(text: str) -> tuple[float, float]:
 
 
 def add_demo(sub: argparse._SubParsersAction) -> None:
-    from ..model.ragd import RagdConfig
+    from .model_defaults import SEED as DEFAULT_SEED
     from .options import SEED, add_quiet
 
     p = sub.add_parser(
@@ -124,7 +124,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
                         "1500/10)")
     p.add_argument("--effort", choices=sorted(EFFORT), default="normal",
                    help="epochs and cycles of both models: quick, normal (default; the study's), thorough")
-    p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
+    p.add_argument("--seed", type=SEED, default=DEFAULT_SEED,
                    help="simulator and weight seed (default %(default)s); the multi-condition model takes it as "
                         "its weight seed, its recordings are the study's (simulator seed 0)")
     p.add_argument("--out-dir", type=Path, default=Path("recordings/demo"), help="where recordings and models go")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import inspect
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -58,16 +57,16 @@ def _seeds(text: str) -> tuple[int, ...]:
 
 
 def _prior_choices() -> tuple[str, ...]:
-    from ..model.workflow import AUTO_PRIOR, PRIORS, prior_cli
+    from .model_defaults import PRIOR_CHOICES
 
-    return (AUTO_PRIOR, *map(prior_cli, PRIORS))
+    return PRIOR_CHOICES
 
 
 def _method_spellings() -> tuple[str, ...]:
     """How ``--method`` and ``train --default`` spell the estimators (:attr:`EstimatorKind.cli`)."""
-    from ..model.estimator import EstimatorKind
+    from .model_defaults import METHOD_SPELLINGS
 
-    return tuple(k.cli for k in EstimatorKind)
+    return METHOD_SPELLINGS
 
 
 def add_method_option(parser: argparse.ArgumentParser) -> None:
@@ -78,15 +77,8 @@ def add_method_option(parser: argparse.ArgumentParser) -> None:
                              "(default: the model's default, chosen by train on the validation cycles)")
 
 
-def _default(func: Callable[..., Any], name: str) -> Any:
-    """Default of the keyword ``name`` of ``func``, so a CLI default cannot drift from the code."""
-    return inspect.signature(func).parameters[name].default
-
-
 def add_train(sub: argparse._SubParsersAction) -> None:
-    from ..model.narx import NarxConfig
-    from ..model.ragd import RagdConfig
-    from ..model.workflow import Split
+    from . import model_defaults as D
 
     p = add_command(
         sub, "train", run_train,
@@ -122,9 +114,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
                    help="with three or more recordings: one of them that is not trained on; its first "
                         "--val-cycles cycles join the validation cycles that choose the epoch (default: none)")
-    from ..model.workflow import DRIVELINE_CHOICES, TrainSettings
-
-    p.add_argument("--driveline", choices=DRIVELINE_CHOICES, default=TrainSettings.driveline,
+    p.add_argument("--driveline", choices=D.DRIVELINE_CHOICES, default=D.DRIVELINE,
                    help="with the lagged-inverse prior and every cylinder indicated: identify the driveline "
                         "from the training cycles' torque balance and use it where its mode lies near the "
                         "trained firing frequencies (identify, the default), or never (none); docs/model.md")
@@ -132,33 +122,33 @@ def add_train(sub: argparse._SubParsersAction) -> None:
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure), phase_sin and phase_cos (where in the firing "
                         "interval a sample lies, from the crank angle; docs/model.md); default alpha,omega")
-    p.add_argument("--hidden", type=POSITIVE_INT, default=NarxConfig.n_hidden,
+    p.add_argument("--hidden", type=POSITIVE_INT, default=D.HIDDEN,
                    help="hidden neurons (default %(default)s)")
-    p.add_argument("--input-delay", type=NON_NEGATIVE_INT, default=NarxConfig.input_delay,
+    p.add_argument("--input-delay", type=NON_NEGATIVE_INT, default=D.INPUT_DELAY,
                    help="input delays d (default %(default)s)")
-    p.add_argument("--output-delay", type=POSITIVE_INT, default=NarxConfig.output_delay,
+    p.add_argument("--output-delay", type=POSITIVE_INT, default=D.OUTPUT_DELAY,
                    help="fed-back output delays l (default %(default)s)")
-    p.add_argument("--epochs", type=POSITIVE_INT, default=RagdConfig.n_epochs, help="epochs (default %(default)s)")
+    p.add_argument("--epochs", type=POSITIVE_INT, default=D.EPOCHS, help="epochs (default %(default)s)")
     chosen = "; without --train-cycles, --val-cycles and --gap a recording too short for the default gets a split " \
              "that fits (docs/model.md)"
     p.add_argument("--train-cycles", type=POSITIVE_INT, default=None,
-                   help=f"training cycles (default {_default(Split.sequential, 'n_train')}{chosen}); with --schedule "
+                   help=f"training cycles (default {D.SPLIT_CYCLES[0]}{chosen}); with --schedule "
                         "repeat they are the one block of every epoch")
-    p.add_argument("--schedule", choices=("repeat", "rotate"), default=RagdConfig.block_schedule,
+    p.add_argument("--schedule", choices=("repeat", "rotate"), default=D.SCHEDULE,
                    help="rotate: epoch e presents block e mod n_blocks of the training cycles, blocks "
                         "of --block-cycles; repeat: the same block every epoch (the paper's protocol, with "
                         "--train-cycles 10); default %(default)s; see docs/results.md for both")
-    p.add_argument("--block-cycles", type=POSITIVE_INT, default=RagdConfig.cycles_per_epoch,
+    p.add_argument("--block-cycles", type=POSITIVE_INT, default=D.BLOCK_CYCLES,
                    help="cycles per block with --schedule rotate (default %(default)s)")
     p.add_argument("--val-cycles", type=POSITIVE_INT, default=None,
                    help="validation cycles for epoch selection and the best row of the table (default "
-                        f"{_default(Split.sequential, 'n_val')}, see --train-cycles)")
+                        f"{D.SPLIT_CYCLES[1]}, see --train-cycles)")
     p.add_argument("--gap", type=NON_NEGATIVE_INT, default=None,
                    help="cycles left out between validation and the unseen test cycles (default "
-                        f"{_default(Split.sequential, 'gap')}, see --train-cycles)")
-    p.add_argument("--mu", type=POSITIVE_FLOAT, default=RagdConfig.mu_v,
+                        f"{D.SPLIT_CYCLES[2]}, see --train-cycles)")
+    p.add_argument("--mu", type=POSITIVE_FLOAT, default=D.MU,
                    help="RAGD normalisation constant mu, of V and W (default %(default)s)")
-    p.add_argument("--seed", type=SEED, default=RagdConfig.seed,
+    p.add_argument("--seed", type=SEED, default=D.SEED,
                    help="weight initialisation seed (default %(default)s)")
     p.add_argument("--prior", choices=_prior_choices(), default="auto",
                    help="what the network learns on: none (the network alone, the paper's model), lagged (a "
@@ -636,7 +626,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     add_write_options(p, "output MCAP (one recording) or folder (several; created if missing); "
                          f"{beside_input(OutputKind.RECORDING, PREDICT_SUFFIX, 'x_processed.mcap')}")
     add_engine_option(p, "the processed recording's engine")
-    from ..model.uncertainty import MAX_BAND_PCT
+    from .model_defaults import MAX_BAND_PCT
 
     p.add_argument("--max-band-pct", type=POSITIVE_FLOAT, default=MAX_BAND_PCT, metavar="PCT",
                    help="warn when a cycle's 2-sigma band of Pmax (its error bar) is wider than PCT %% of Pmax, "
@@ -788,7 +778,7 @@ def run_predict(args: argparse.Namespace) -> int:
 
 
 def add_study(sub: argparse._SubParsersAction) -> None:
-    from .study import StudySettings
+    from .study_settings import StudySettings
 
     s = StudySettings
     p = add_command(

@@ -18,7 +18,8 @@ from ..number_format import number
 if TYPE_CHECKING:
     from ..recording.output import OutputKind
 
-__all__ = ["add_command", "add_input", "add_inputs", "add_output", "add_overwrite", "beside_input", "output_or_default",
+__all__ = ["add_command", "add_when_parsed", "LaterCommands",
+           "add_input", "add_inputs", "add_output", "add_overwrite", "beside_input", "output_or_default",
            "add_quiet", "add_write_options",
            "check_inputs", "refuses_existing", "option_type", "POSITIVE_FLOAT", "FINITE_FLOAT", "POSITIVE_INT",
            "NON_NEGATIVE_INT", "SEED", "FRACTION", "crank_step"]
@@ -140,6 +141,33 @@ def add_command(sub: argparse._SubParsersAction, name: str, run: Callable[[argpa
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.set_defaults(func=run)
     return p
+
+
+class LaterCommands(argparse._SubParsersAction):
+    """The subcommands of the parser :func:`crankpress.cli.main` builds for ``crankpress --help``
+    (and an unknown command): a command's options that import much (:func:`add_when_parsed`)
+    are added only if that command is parsed after all."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.later: dict[str, Callable[[], None]] = {}
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        add = self.later.pop(values[0], None) if values else None
+        if add is not None:
+            add()
+        super().__call__(parser, namespace, values, option_string)
+
+
+def add_when_parsed(sub: argparse._SubParsersAction, name: str, add: Callable[[], None]) -> None:
+    """``add()``, the options of command ``name`` that need heavy imports (``record`` and ``import``
+    import every source, and with them numpy): at once, or on the parser of ``crankpress --help``
+    (:class:`LaterCommands`) when command ``name`` is parsed."""
+    if isinstance(sub, LaterCommands):
+        sub.later[name] = add
+    else:
+        add()
 
 
 def add_input(parser: argparse._ActionsContainer, *flags: str, expects: str,

@@ -18,6 +18,7 @@ from .options import (
     add_input,
     add_output,
     add_overwrite,
+    add_when_parsed,
     add_write_options,
     beside_input,
     option_type,
@@ -152,7 +153,6 @@ def _default_output(args: argparse.Namespace) -> Path:
 
 
 def add_record(sub: argparse._SubParsersAction) -> None:
-    live = _live_sources()
     p = add_command(
         sub, "record", run_record,
         help="record a test point (or a coast-down) into an MCAP file",
@@ -171,6 +171,12 @@ def add_record(sub: argparse._SubParsersAction) -> None:
             "  crankpress record --source can --interface socketcan --channel can0 -o run.mcap"
         ),
     )
+    add_when_parsed(sub, "record", lambda: _add_record_options(p))
+
+
+def _add_record_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``record``: those of every live source, its engine, live processing."""
+    live = _live_sources()
     p.add_argument("--source", default="sim",
                    help=f"acquisition source: {', '.join(live)} (default: sim, the simulated test bed)")
     add_write_options(p, "output .mcap (default: recordings/<test point>.mcap)")
@@ -404,7 +410,6 @@ def _print_stream_counts(source: Source) -> None:
 
 
 def add_import(sub: argparse._SubParsersAction) -> None:
-    readers = _file_sources()
     p = add_command(
         sub, "import", run_import,
         help="import a TDMS, text/CSV (.csv .tsv .txt) or CAN log (.blf .asc .log .trc) file into an MCAP recording",
@@ -423,6 +428,12 @@ def add_import(sub: argparse._SubParsersAction) -> None:
             "  crankpress import export.txt --map bench.toml -o recordings/bench.mcap"
         ),
     )
+    add_when_parsed(sub, "import", lambda: _add_import_options(p))
+
+
+def _add_import_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``import``: its file, the engine and test point, those of every file source."""
+    readers = _file_sources()
     add_input(p, "file", expects="a file of one of the known suffixes ("
               + ", ".join(sorted(s for c in readers.values() for s in c.suffixes)) + ")",
               help="input, read by the source of its suffix: "

@@ -67,6 +67,27 @@ def test_train_defaults_are_the_model_configs():
     assert a.inputs == kw(train_bundle, "inputs")
 
 
+def test_the_parsers_literals_are_the_models_values():
+    """core/cli/model_defaults.py keeps the model's numbers and spellings for the parsers (which must not
+    import the model): each equals the value of the module that owns it."""
+    from crankpress.cli import model_defaults as D
+    from crankpress.model.estimator import EstimatorKind
+    from crankpress.model.uncertainty import MAX_BAND_PCT
+    from crankpress.model.workflow import AUTO_PRIOR, DRIVELINE_CHOICES, PRIORS, TrainSettings, prior_cli
+
+    assert (D.HIDDEN, D.INPUT_DELAY, D.OUTPUT_DELAY) == tuple(
+        field(NarxConfig, k) for k in ("n_hidden", "input_delay", "output_delay"))
+    assert (D.EPOCHS, D.SCHEDULE, D.BLOCK_CYCLES, D.MU, D.SEED) == tuple(
+        field(RagdConfig, k) for k in ("n_epochs", "block_schedule", "cycles_per_epoch", "mu_v", "seed"))
+    assert D.SPLIT_CYCLES == DEFAULT_SPLIT
+    assert (D.DRIVELINE_CHOICES, D.DRIVELINE) == (DRIVELINE_CHOICES, field(TrainSettings, "driveline"))
+    assert D.PRIOR_CHOICES == (AUTO_PRIOR, *map(prior_cli, PRIORS))
+    assert D.METHOD_SPELLINGS == tuple(k.cli for k in EstimatorKind)
+    assert D.MAX_BAND_PCT == MAX_BAND_PCT == parse("predict", "--model", "m.json", "p.mcap").max_band_pct
+    a = parse("train", "p.mcap", "-o", "m")
+    assert (a.driveline, a.prior, a.default) == (field(TrainSettings, "driveline"), AUTO_PRIOR, "auto")
+
+
 def test_train_defaults_are_the_documented_protocol():
     """docs/model.md: the defaults follow `crankpress study` (100 rotating cycles, 1000 epochs)."""
     a = parse("train", "p.mcap", "-o", "m")

@@ -38,6 +38,8 @@ ANNOTATED_MODULES = [
     "crankpress.cli.demo",
     "crankpress.cli.study",
     "crankpress.cli.study_report",
+    "crankpress.cli.study_settings",
+    "crankpress.cli.model_defaults",
     "crankpress.recording",
     "crankpress.recording.blocks",
     "crankpress.recording.codec",

@@ -1,0 +1,80 @@
+"""What the command line imports before it does any work (docs/architecture.md, "Start-up").
+
+Each case runs in a fresh interpreter and lists ``sys.modules`` after building a parser or
+printing a ``--help``: none of the heavy libraries may be among them, so that ``crankpress
+--help`` and every ``crankpress COMMAND --help`` start at once; a command imports them in its
+``run_*`` function. Every entry of ``COMMAND_MODULES`` is checked, also those added later. The
+times themselves are measured by bench/bench_cli.py, not here.
+"""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from crankpress.cli import COMMAND_MODULES, build_parser
+
+#: Libraries no parser and no ``--help`` may import (each a second or a good part of one).
+HEAVY = ("scipy", "numba", "llvmlite", "crankpress.model", "rerun", "matplotlib", "nptdms", "can", "cantools",
+         "dask", "distributed", "pyarrow", "asammdf", "pandas")
+
+
+def modules_after(code: str) -> set[str]:
+    """``sys.modules`` of a fresh interpreter after running ``code``."""
+    script = f"import json, sys\n{code}\nprint(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120)
+    return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+def heavy_in(modules: set[str], heavy: tuple[str, ...] = HEAVY) -> list[str]:
+    """The entries of ``heavy`` that are in ``modules`` (a package counts with any of its modules)."""
+    return [h for h in heavy if any(m == h or m.startswith(h + ".") for m in modules)]
+
+
+def help_of(argv: list[str]) -> str:
+    """Code that prints ``crankpress ARGV`` (a ``--help``) through ``main``, its text discarded."""
+    return ("import contextlib, io\nfrom crankpress.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            f"    try:\n        main({argv!r})\n    except SystemExit:\n        pass")
+
+
+def test_the_full_parser_imports_no_heavy_library():
+    assert heavy_in(modules_after("from crankpress.cli import build_parser\nbuild_parser()")) == []
+
+
+def test_crankpress_help_imports_not_even_numpy():
+    """``crankpress --help`` builds the parser with ``later``: the sources' options (and numpy) wait."""
+    modules = modules_after(help_of(["--help"]))
+    assert heavy_in(modules, (*HEAVY, "numpy")) == []
+    assert "argparse" in modules  # the case ran
+
+
+def test_crankpress_version_builds_no_parser():
+    assert heavy_in(modules_after(help_of(["--version"])), (*HEAVY, "numpy", "argparse")) == []
+
+
+@pytest.mark.parametrize("command", sorted(COMMAND_MODULES))
+def test_a_commands_help_imports_no_heavy_library(command):
+    """``main`` builds the parser of that command alone (``build_parser(command)``) and prints its help."""
+    assert heavy_in(modules_after(help_of([command, "--help"]))) == []
+
+
+@pytest.mark.parametrize("argv", [["record", "--rpm", "1200", "--cycles", "3", "-o", "x.mcap"],
+                                  ["import", "run.csv", "--map", "m.toml", "--rpm", "900"],
+                                  ["info", "x.mcap"]])
+def test_the_later_parser_parses_a_command_as_the_full_one(argv):
+    """A command parsed by the ``crankpress --help`` parser gets its deferred options first."""
+    assert vars(build_parser(later=True).parse_args(argv)) == vars(build_parser().parse_args(argv))
+
+
+def test_the_later_parser_leaves_out_only_the_deferred_options():
+    def options(parser):
+        sub = next(a for a in parser._actions if a.__class__.__name__.endswith("SubParsersAction")
+                   or a.__class__.__name__ == "LaterCommands")
+        return {name: {s for a in p._actions for s in a.option_strings} for name, p in sub.choices.items()}
+
+    full, later = options(build_parser()), options(build_parser(later=True))
+    assert full.keys() == later.keys()
+    assert {name for name in full if full[name] != later[name]} == {"record", "import"}
+    assert "--rpm" in full["record"] and "--rpm" not in later["record"]
