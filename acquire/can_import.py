@@ -21,8 +21,6 @@ from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
 from .can_source import STREAM_OPTIONS
-from .can_stream import ToothStreamDecoder, tooth_times_s, wheel_contradiction
-from .sampled_edges import detect_wheel
 from .sources import Option, Source, SourceError
 
 if TYPE_CHECKING:
@@ -227,6 +225,8 @@ class CanLogSource(Source):
     def __init__(self, path: str | Path, *, layout: FrameLayout | None = None, bus_channel: str = "can0",
                  timer_hz: float | None = None, decoder_kwargs: dict | None = None,
                  crank_wheel: str | Wheel | None = None) -> None:
+        from .can_stream import ToothStreamDecoder
+
         self.path = Path(path)
         _open_log(self.path).stop()  # a missing or foreign file fails before any output exists
         self.log_end = log_end(self.path)
@@ -243,6 +243,9 @@ class CanLogSource(Source):
     def _wheel(self, stated, bus_channel, timer_hz, kwargs):
         """The wheel of the log's tooth stream: detected from a first pass over its tooth times,
         checked against the stated wheel and the status frame's teeth / missing."""
+        from .can_stream import ToothStreamDecoder, tooth_times_s, wheel_contradiction
+        from .sampled_edges import detect_wheel
+
         dec = ToothStreamDecoder(self.layout, bus_channel=bus_channel, timer_hz=timer_hz, **kwargs)
         times = []
         n = 0

@@ -20,7 +20,6 @@ from ..number_format import number
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
-from .can_stream import CHECK_REVOLUTIONS, ToothStreamDecoder, WheelCheck
 from .sources import DURATION_S, Option, Source, SourceError
 
 __all__ = ["CanToothSource", "STREAM_OPTIONS", "layout_from_args"]
@@ -108,6 +107,8 @@ class CanToothSource(Source):
                  idle_timeout_s: float = 2.0, start_timeout_s: float = 10.0,
                  bus_kwargs: dict | None = None, decoder_kwargs: dict | None = None,
                  crank_wheel: str | Wheel | None = None) -> None:
+        from .can_stream import ToothStreamDecoder
+
         self.interface, self.channel = str(interface), str(channel)
         self.layout = layout or FrameLayout()
         self.timer_hz = timer_hz
@@ -165,6 +166,8 @@ class CanToothSource(Source):
         return f"{cls.name}_{channel or 'run'}"
 
     def metadata(self) -> dict:
+        from .can_stream import CHECK_REVOLUTIONS
+
         return {
             "can": {"interface": self.interface, "channel": self.channel,
                     "layout": self.layout.to_dict(), **self._bitrates,
@@ -182,6 +185,8 @@ class CanToothSource(Source):
         self._stop.set()
 
     def blocks(self) -> Iterator:
+        from .can_stream import WheelCheck
+
         dec = self.decoder
         check = WheelCheck(dec, self.crank_wheel, f"{self.interface}:{self.channel}")
         started = time.monotonic()

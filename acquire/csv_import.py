@@ -60,7 +60,6 @@ from .import_map import (
     scaling_source,
     stated_wheel,
 )
-from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
 from .sources import Option, SourceError
 from .text_table import TextTable, mapping_chunk_bytes
 
@@ -454,6 +453,8 @@ class _EdgeList:
     """
 
     def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
+        from .sampled_edges import drop_glitches, find_gaps
+
         self.name, self.t, self.block_s = name, table, src.block_s
         where = f"edges.{name}"
         origin = str(table_reader.path)
@@ -500,6 +501,8 @@ class _EdgeList:
     def _polarity(self, origin: str, where: str, rising: np.ndarray, falling: np.ndarray) -> bool:
         """``falling`` as stated, else the edge whose gap is clean in more revolutions; a note
         either way, suggesting the other edge when the used one loses most revolutions."""
+        from .sampled_edges import detect_wheel, gap_quality
+
         stated = stated_wheel(where, self.t)
         guesses = {fall: detect_wheel(e) for fall, e in ((False, rising), (True, falling))}
         found = [g.wheel for g in guesses.values() if g is not None and g.wheel is not None]
@@ -535,6 +538,8 @@ class _EdgeList:
 
     def blocks(self) -> Iterator:
         """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
+        from .sampled_edges import counter_block, tooth_block
+
         edges = self.edges
         topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
         out: list = [Marker(float(g), "glitch", f"edges.{self.name}: transitions narrower than "

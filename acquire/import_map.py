@@ -67,18 +67,6 @@ from ..plausibility import (
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError
-from .sampled_edges import (
-    GLITCH_US,
-    counter_block,
-    detect_wheel,
-    drop_glitches,
-    extract_edges,
-    extract_edges_auto,
-    find_gaps,
-    merge_split_teeth,
-    tooth_block,
-    transitions,
-)
 from .sources import Option, Source, SourceError
 
 #: ``read(where, table) -> (values, properties, sample_rate_hz or None)`` of one mapped channel
@@ -346,6 +334,8 @@ def glitch_us_of(table: dict, kind: str) -> float:
     """The glitch width of a mapped tooth, cam or encoder signal, us: ``glitch_us``, else
     :data:`~crankpress.acquire.sampled_edges.GLITCH_US` for teeth and cams and 0 (off) for
     encoder trains, whose pitch (up to thousands of marks a revolution) the mapping does not say."""
+    from .sampled_edges import GLITCH_US
+
     if "glitch_us" in table:
         return float(table["glitch_us"])
     return 0.0 if kind == "encoder" else float(GLITCH_US)
@@ -427,6 +417,8 @@ def _sampled_edges(origin, name, t, v, fs):
     """Edge times of a sampled channel (fixed thresholds, or automatic ones) of its polarity,
     with its glitches dropped (:func:`~crankpress.acquire.sampled_edges.drop_glitches` on the
     rising and falling edges together): ``(edges, glitch times, glitch width in us)``."""
+    from .sampled_edges import drop_glitches, extract_edges, extract_edges_auto, transitions
+
     def extract(falling):
         if "low" in t:
             return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
@@ -446,6 +438,8 @@ def _wheel_of(origin, name, t, edges, where=None):
     """The :class:`~crankpress.wheel.Wheel` of a tooth channel: from the mapping
     (:func:`stated_wheel`), checked against the data, or detected from the edge periods
     when the mapping states none. ``where`` names the table (default ``sampled.<name>``)."""
+    from .sampled_edges import detect_wheel
+
     where = where or f"sampled.{name}"
     advice = EDGE_LIST_ADVICE if where.startswith("edges.") else SAMPLED_ADVICE
     guess = detect_wheel(edges)
@@ -499,6 +493,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     notes : list, optional
         Gets a line per sampled signal: the glitches dropped.
     """
+    from .sampled_edges import counter_block, find_gaps, merge_split_teeth, tooth_block
+
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
     for tr in place_counters(m, read, origin=origin).trains:
         if tr.role == "rev":

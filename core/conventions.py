@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy (~0.1 s) is imported by the functions that use it: every --help reads this module
+    import numpy as np
 
 #: One engine cycle (four-stroke), deg.
 CYCLE_DEG = 720.0
@@ -89,17 +91,23 @@ def revolutions_per_time_rpm(angle_deg: float, time_s: float) -> float:
 def speed_over_angle_rpm(omega_rad_s: np.ndarray, axis: int = -1) -> float | np.ndarray:
     """Revolutions per time, rpm, of a stretch sampled at equal crank-angle steps: the time it
     takes is the sum of ``step / omega``, so the speed is the harmonic mean of omega."""
+    import numpy as np
+
     return rad_s_to_rpm(1.0 / np.mean(1.0 / np.asarray(omega_rad_s), axis=axis))
 
 
 def wrap_local_deg(theta_deg: float | np.ndarray) -> np.ndarray:
     """Wrap an angle (deg) into the cylinder-local range [-360, 360)."""
+    import numpy as np
+
     return np.mod(np.asarray(theta_deg) + 360.0, CYCLE_DEG) - 360.0
 
 
 def cycle_of(theta_deg: float | np.ndarray, cylinder: int = 1,
              firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> np.ndarray:
     """Cycle number of ``cylinder`` (1-based) whose 720 deg window holds ``theta_deg``."""
+    import numpy as np
+
     shifted = np.asarray(theta_deg) - firing_tdc[cylinder - 1] + 360.0
     return np.floor(shifted / CYCLE_DEG).astype(np.int64)
 

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike
+from typing import TYPE_CHECKING
 
 from crankpress.conventions import FIRING_TDC_DEG, PA_PER_BAR
+
+if TYPE_CHECKING:  # numpy (~0.1 s) is imported by the methods that use it: every --help reads this module
+    import numpy as np
+    from numpy.typing import ArrayLike
 
 __all__ = ["EngineGeometry", "knock_frequency_hz", "DRAPER_RHO_10", "KNOCK_GAS_TEMPERATURE_K",
            "KNOCK_GAS_GAMMA", "KNOCK_GAS_CONSTANT_J_PER_KG_K"]
@@ -105,6 +107,8 @@ class EngineGeometry:
     # ---- kinematics (vectorised) ---------------------------------------------------
     def piston_position_m(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Piston displacement from TDC ``x(theta)``, m."""
+        import numpy as np
+
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, l, lam = self.crank_radius_m, self.conrod_m, self.lambda_ratio
         s = np.sin(th)
@@ -112,6 +116,8 @@ class EngineGeometry:
 
     def dx_dtheta_m_per_rad(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Piston displacement derivative ``dx/dtheta``, m per rad of crank."""
+        import numpy as np
+
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, lam = self.crank_radius_m, self.lambda_ratio
         s, c = np.sin(th), np.cos(th)
@@ -119,6 +125,8 @@ class EngineGeometry:
 
     def d2x_dtheta2_m_per_rad2(self, theta_local_deg: ArrayLike) -> np.ndarray:
         """Second derivative ``d2x/dtheta2``, m per rad^2 (for ``dJ/dtheta``)."""
+        import numpy as np
+
         th = np.radians(np.asarray(theta_local_deg, dtype=np.float64))
         r, lam = self.crank_radius_m, self.lambda_ratio
         s, c = np.sin(th), np.cos(th)
@@ -151,6 +159,8 @@ class EngineGeometry:
         ndarray
             ``F dx/dtheta`` with ``F = p A``; positive drives the crank.
         """
+        import numpy as np
+
         force_n = np.asarray(p_bar_minus_crankcase, dtype=np.float64) * (
             PA_PER_BAR * self.piston_area_m2
         )
@@ -161,6 +171,8 @@ class EngineGeometry:
 
         ``sum_c m (dx_c/dtheta)^2`` at crank angle ``theta_deg`` (convention frame).
         """
+        import numpy as np
+
         th = np.asarray(theta_deg, dtype=np.float64)
         total = np.zeros_like(th)
         for tdc in self.firing_tdc_deg:

@@ -23,8 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from crankpress.conventions import CYCLE_DEG
 from crankpress.documents import loads_toml
 from crankpress.engine import EngineGeometry
@@ -338,6 +336,8 @@ class EngineDescription:
             if given[0] != 0.0 or not all(0.0 <= t < CYCLE_DEG for t in given) or len(set(given)) != n:
                 raise EngineFileError(f"{w}: firing_tdc_deg = {list(given)} must start with 0 (cylinder 1) and "
                                       f"hold {n} different angles in [0, 720) deg")
+            import numpy as np  # here: the engine file's reader is imported by every --help
+
             if tdc is not None and not np.allclose(given, tdc, rtol=0.0, atol=1e-9):
                 raise EngineFileError(f"{w}: firing_order {eng['firing_order']} gives firing_tdc_deg "
                                       f"{list(tdc)}, but firing_tdc_deg = {list(given)}; give one of the two")

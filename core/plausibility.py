@@ -18,9 +18,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where it is used: every --help reads this module
+    import numpy as np
 
-if TYPE_CHECKING:
     from crankpress.engine_description import EngineDescription
 
 __all__ = ["PlausibilityError", "PRESSURE_UNITS", "VOLT_UNITS", "pressure_unit_bar", "PRESSURE_LIMIT_BAR",
@@ -95,6 +95,8 @@ class PressureSpan:
 
     def add(self, values_bar: np.ndarray) -> None:
         """Gather one block of samples (bar)."""
+        import numpy as np
+
         v = np.asarray(values_bar, dtype=np.float64)
         if v.size:
             self.lo_bar = min(self.lo_bar, float(v.min()))
@@ -132,6 +134,8 @@ def median_speed_rpm(edges_s: np.ndarray, edges_per_rev: int) -> float | None:
     """Crank speed, rpm, from the median time of one revolution of a train of ``edges_per_rev``
     edges a revolution (edge ``k`` to edge ``k + edges_per_rev``, so any wheel pattern; a
     standstill between runs does not move the median); None with less than a revolution."""
+    import numpy as np
+
     e = np.asarray(edges_s, dtype=np.float64)
     n = int(edges_per_rev)
     if n < 1 or e.size <= n:
@@ -218,6 +222,8 @@ def engine_contradictions(stated: EngineDescription, recorded: EngineDescription
     teeth); the last two compared when ``encoder_stated`` (the description has an
     ``[encoder]`` table) and of the same kind (a ppr on a tooth-wheel recording is not
     compared: it describes no sensor of it)."""
+    import numpy as np
+
     out = []
     if recorded is not None and not recorded.is_default:
         gs, gr = stated.geometry, recorded.geometry

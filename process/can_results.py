@@ -29,9 +29,10 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..recording.blocks import SKIPPED_CYCLE, CycleFlag, CycleMetrics, Marker
+if TYPE_CHECKING:
+    from ..recording.blocks import CycleMetrics, Marker
 
 __all__ = ["ResultsCanError", "FigureEncoding", "ResultsLayout", "results_layout", "results_dbc",
            "shipped_dbc_path", "ResultsEncoder", "ResultsCanSink", "open_results_bus", "parse_bus",
@@ -126,12 +127,16 @@ def can_figures() -> tuple[str, ...]:
     """The figures sent, in their order on the bus: every number of
     :class:`~crankpress.recording.blocks.CycleMetrics` but :data:`NOT_SENT` and the ``*_band_*``
     fields, in the block's field order (a field added at its end takes the next place)."""
+    from ..recording.blocks import CycleMetrics
+
     return tuple(f.name for f in fields(CycleMetrics)
                  if f.name not in NOT_SENT and "_band_" not in f.name and f.type in ("float", "int", float, int))
 
 
 def figure_encoding(name: str) -> FigureEncoding:
     """The :class:`FigureEncoding` of figure ``name`` (:data:`FIGURE_ENCODINGS`, else by its unit)."""
+    from ..recording.blocks import CycleMetrics
+
     if name in FIGURE_ENCODINGS:
         return FIGURE_ENCODINGS[name]
     kind = {f.name: f.type for f in fields(CycleMetrics)}.get(name)
@@ -240,6 +245,8 @@ def _cantools() -> Any:
 
 
 def _flag_names() -> str:
+    from ..recording.blocks import CycleFlag
+
     return ", ".join(f"{int(f)} {f.name}" for f in CycleFlag)
 
 
@@ -398,6 +405,8 @@ class ResultsEncoder:
 
     def feed(self, block: object) -> list[Frame]:
         """The frames one derived block completes (none for other blocks than ``CycleMetrics``)."""
+        from ..recording.blocks import SKIPPED_CYCLE, CycleMetrics, Marker
+
         if isinstance(block, Marker) and block.kind == SKIPPED_CYCLE:
             return self._skipped(block)
         if not isinstance(block, CycleMetrics):
@@ -443,6 +452,8 @@ def results_frames(encoder: ResultsEncoder, blocks: Iterable[object], *, start: 
     with the first cycle's time; ``start=False``: sent already), the cycles,
     :meth:`~ResultsEncoder.end`. The file holds them all, so they are taken in cycle order and
     each cycle goes out at the first block of the next: the frames a live run sends, in the same order."""
+    from ..recording.blocks import CycleMetrics
+
     metrics = sorted((b for b in blocks if isinstance(b, CycleMetrics)), key=lambda b: (b.cycle, b.cylinder))
     if start:
         yield encoder.start(metrics[0].time_s if metrics else 0.0)

@@ -22,7 +22,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import can
 import numpy as np
 
 from crankpress.acquire.can_frames import CLASSIC_TEETH, FrameLayout, StatusInfo, pack_classic, pack_fd, pack_status
@@ -30,6 +29,8 @@ from crankpress.recording.blocks import TruthKinematics
 from crankpress.wheel import Wheel
 
 if TYPE_CHECKING:
+    import can
+
     from .testbed import SimTestBed
 
 __all__ = ["ToothWheelConfig", "EcuConfig", "SimEcu", "tooth_times_from_truth",
@@ -193,6 +194,8 @@ class SimEcu:
         return out
 
     def _msg(self, arb, data, ts, fd):
+        import can  # python-can imports asammdf and pandas when installed: a second, only when frames are made
+
         return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=self.layout.extended,
                            data=data, is_fd=fd, bitrate_switch=fd, channel=None)
 

@@ -35,8 +35,6 @@ from ...recording.blocks import CounterBlock, TruthEncoder, TruthKinematics
 from ...recording.info import RecordingKind
 from ...wheel import Wheel, WheelError, parse_wheel
 from ..can_frames import FrameLayout
-from ..can_stream import ToothStreamDecoder
-from ..sampled_edges import tooth_block
 from ..sources import Option, Source, SourceError
 from .ecu import EcuConfig, SimEcu, ToothWheelConfig, tooth_times_from_truth
 from .testbed import SimTestBed
@@ -79,6 +77,8 @@ class SimTeethSource(Source):
 
     def __init__(self, testbed: SimTestBed, *, crank_wheel: str | Wheel = "60-2", first_tooth_deg: float = 78.0,
                  can: bool = False) -> None:
+        from ..can_stream import ToothStreamDecoder
+
         if testbed.mode == "coast_down":
             raise SourceError("--source sim-teeth records the engine; the coast-down rig has no crank wheel")
         try:
@@ -123,6 +123,8 @@ class SimTeethSource(Source):
                 "simulator": meta["simulator"], "seed": meta["seed"]}
 
     def blocks(self) -> Iterator:
+        from ..sampled_edges import tooth_block
+
         if self.can:
             yield from self._can_blocks()
             return
@@ -151,6 +153,8 @@ class SimTeethSource(Source):
         return tooth_times_from_truth(blocks, self.wheel_config)
 
     def _can_blocks(self) -> Iterator:
+        from ..can_stream import ToothStreamDecoder
+
         truth = [b for b in self.testbed.blocks() if isinstance(b, TruthKinematics)]
         ts, tooth = tooth_times_from_truth(truth, self.wheel_config)
         frames = SimEcu(ts, tooth, wheel=self.wheel_config, ecu=EcuConfig(seed=self.testbed.seed)).frames()

@@ -23,9 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from crankpress.acquire.capture import raise_if_stop_requested
 from crankpress.acquire.sim import combustion as cb
-from crankpress.acquire.sim import dynamics as dyn
 from crankpress.acquire.sim import sensors as sn
 from crankpress.acquire.sim.config import AdcConfig, SimConfig, SimConfigError
 from crankpress.acquire.sources import Option, Source, SourceError
@@ -257,6 +255,8 @@ class SimTestBed(Source):
         return np.floor((theta_deg - self._tdc + 360.0) / 720.0).astype(np.int64)
 
     def _param_vector(self) -> np.ndarray:
+        from crankpress.acquire.sim import dynamics as dyn  # numba: imported when the simulator runs
+
         cfg, g = self.config, self.geometry
         p = np.zeros(dyn.N_PARAMS)
         p[dyn.P_J0] = cfg.crank_train.j0_kg_m2
@@ -346,6 +346,8 @@ class SimTestBed(Source):
         ``stop_deg``, so tables past it are never read (and past the recording's stop angle they
         are not drawn). Returns (rows filled - 1, tabs, k0) with a window valid for all rows.
         """
+        from crankpress.acquire.sim import dynamics as dyn
+
         lo = float(y[0] / _DEG)
         span = abs(float(y[1])) / _DEG * n_steps * self._h * 1.3 + 30.0
         reach = stop_deg + self._step_guard_deg
@@ -483,6 +485,9 @@ class SimTestBed(Source):
         return revs[rsel & (revs <= b_deg)], marks[sel & (marks <= b_deg)]
 
     def _blocks_test_point(self) -> Iterator:
+        from crankpress.acquire.capture import raise_if_stop_requested
+        from crankpress.acquire.sim import dynamics as dyn
+
         cfg = self.config
         h = self._h
         n_cyl = self.geometry.n_cylinders
@@ -674,6 +679,8 @@ class SimTestBed(Source):
 
     # ---- coast-down rig -----------------------------------------------------------------
     def _simulate_coast_down(self) -> dict:
+        from crankpress.acquire.sim import dynamics as dyn
+
         cd = self.config.coast_down
         om0 = rpm_to_rad_s(cd.initial_speed_rpm)
         y = np.array([0.0, om0])
