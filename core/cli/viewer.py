@@ -98,6 +98,8 @@ def open_job_viewer(args: argparse.Namespace, recording_name: str, **blueprint_o
     ``None`` means rerun is not even imported. Otherwise a :class:`~crankpress.viz.stream.Viewer`
     that never raises (a failure is reported once and the job goes on).
     """
+    if getattr(args, "viewer", None) in (None, ["none"]):  # the default: ViewerSpec alone imports rerun (~1 s)
+        return None
     spec = viewer_spec_from_args(args)
     if spec.mode == "none":
         return None

@@ -78,3 +78,11 @@ def test_the_later_parser_leaves_out_only_the_deferred_options():
     assert full.keys() == later.keys()
     assert {name for name in full if full[name] != later[name]} == {"record", "import"}
     assert "--rpm" in full["record"] and "--rpm" not in later["record"]
+
+
+def test_a_job_without_a_viewer_does_not_import_rerun():
+    """``process``, ``train``, ``predict`` ... with the default ``--viewer none`` open no viewer and import
+    no rerun (a second of a short file's processing)."""
+    modules = modules_after("import argparse\nfrom crankpress.cli.viewer import open_job_viewer\n"
+                            "assert open_job_viewer(argparse.Namespace(viewer=['none']), 'x') is None")
+    assert heavy_in(modules, ("rerun",)) == []
