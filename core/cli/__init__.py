@@ -73,7 +73,7 @@ def build_parser(only: str | None = None, *, later: bool = False) -> argparse.Ar
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND",
-                                **({"action": LaterCommands} if later else {}))
+                                action=LaterCommands if later else argparse._SubParsersAction)
     if only is not None:
         import importlib
 
