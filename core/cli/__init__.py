@@ -67,9 +67,18 @@ def build_parser(only: str | None = None, *, later: bool = False) -> argparse.Ar
     parser = argparse.ArgumentParser(
         prog="crankpress", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    from .. import __version__
 
-    parser.add_argument("--version", action="version", version=f"crankpress {__version__}")
+    class Version(argparse._VersionAction):
+        """``--version`` among other words (alone, :func:`_run` answers it): the release, looked up
+        only then (importlib.metadata is a tenth of ``crankpress --help``)."""
+
+        def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+            from .. import __version__
+
+            self.version = f"crankpress {__version__}"
+            super().__call__(parser, *args, **kwargs)
+
+    parser.add_argument("--version", action=Version)
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the Python traceback above the one-line message")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND",

@@ -68,7 +68,6 @@ import enum
 import errno
 import os
 import re
-import secrets
 import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -313,6 +312,8 @@ class AtomicOutput:
 
     def begin(self) -> Path:
         """Create the temporary file exclusively (the folder too, if missing); returns its path."""
+        import secrets  # here, not at import: random and hashlib are 20 ms of every --help
+
         folder = self.path.parent
         folder.mkdir(parents=True, exist_ok=True)
         hidden = self.keep_partial_as is None  # a live recording's is found after a kill
