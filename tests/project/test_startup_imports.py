@@ -7,6 +7,7 @@ printing a ``--help``: none of the heavy libraries may be among them, so that ``
 times themselves are measured by bench/bench_cli.py, not here.
 """
 
+import argparse
 import json
 import subprocess
 import sys
@@ -70,8 +71,7 @@ def test_the_later_parser_parses_a_command_as_the_full_one(argv):
 
 def test_the_later_parser_leaves_out_only_the_deferred_options():
     def options(parser):
-        sub = next(a for a in parser._actions if a.__class__.__name__.endswith("SubParsersAction")
-                   or a.__class__.__name__ == "LaterCommands")
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         return {name: {s for a in p._actions for s in a.option_strings} for name, p in sub.choices.items()}
 
     full, later = options(build_parser()), options(build_parser(later=True))
