@@ -33,11 +33,12 @@ def heavy_in(modules: set[str], heavy: tuple[str, ...] = HEAVY) -> list[str]:
     return [h for h in heavy if any(m == h or m.startswith(h + ".") for m in modules)]
 
 
-def help_of(argv: list[str]) -> str:
-    """Code that prints ``crankpress ARGV`` (a ``--help``) through ``main``, its text discarded."""
-    return ("import contextlib, io\nfrom crankpress.cli import main\n"
-            "with contextlib.redirect_stdout(io.StringIO()):\n"
-            f"    try:\n        main({argv!r})\n    except SystemExit:\n        pass")
+def help_of(argv: list[str], says: str = "usage: crankpress") -> str:
+    """Code that runs ``crankpress ARGV`` (a ``--help``) through ``main`` and fails unless it printed ``says``."""
+    return ("import contextlib, io\nfrom crankpress.cli import main\nout = io.StringIO()\n"
+            "with contextlib.redirect_stdout(out):\n"
+            f"    try:\n        main({argv!r})\n    except SystemExit:\n        pass\n"
+            f"assert {says!r} in out.getvalue(), out.getvalue()")
 
 
 def test_the_full_parser_imports_no_heavy_library():
@@ -52,7 +53,7 @@ def test_crankpress_help_imports_not_even_numpy():
 
 
 def test_crankpress_version_builds_no_parser():
-    assert heavy_in(modules_after(help_of(["--version"])), (*HEAVY, "numpy", "argparse")) == []
+    assert heavy_in(modules_after(help_of(["--version"], "crankpress ")), (*HEAVY, "numpy", "argparse")) == []
 
 
 @pytest.mark.parametrize("command", sorted(COMMAND_MODULES))
