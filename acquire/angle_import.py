@@ -45,6 +45,7 @@ from ..plausibility import PRESSURE_UNITS, SPEED_RANGE_RPM, PressureSpan, speed_
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
 from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
+from .mdf_import import MDF_SUFFIXES, MdfTable
 from .sources import Option, Source, SourceError
 from .text_table import TextTable
 
@@ -287,7 +288,10 @@ class AngleSource(Source):
         self.map = mapping if isinstance(mapping, AngleMap) else load_angle_map(mapping)
         m = self.map
         a = m.angle
-        self.table = _Table(self.path, m)
+        if self.path.suffix.lower() in MDF_SUFFIXES:  # an MDF file's channels on an angle master
+            self.table: _Table | MdfTable = MdfTable(self.path, CYCLE_DEG / ANGLE_UNITS[a.get("unit", "deg")])
+        else:
+            self.table = _Table(self.path, m)
         self.table.index(a["column"], "angle")
         for key in ("cycle_column", "speed_column"):
             if key in a:

@@ -94,7 +94,8 @@ __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_e
            "place_counters", "counters_metadata", "check_pressure_samples", "add_pressure_samples",
            "check_speed", "check_rate",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
-           "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
+           "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
+           "mapped_sensors_metadata"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
@@ -103,7 +104,7 @@ ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks"}
-_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step"}
+_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step", "values"}
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
@@ -288,6 +289,9 @@ def load_map(path: str | Path) -> ImportMap:
                                      and math.isfinite(step) and step > 0):
             raise SourceError(f"mapping: analog.channels.{role}.quantise_step = {step!r}; it must be a "
                               "number > 0 (the code step, in the units of the samples, e.g. volts)")
+        if t.get("values", "raw") not in ("raw", "physical"):
+            raise SourceError(f"mapping: analog.channels.{role}.values = {t['values']!r}; use \"raw\" (the codes, "
+                              "the file's conversion as their scaling) or \"physical\" (converted values; MDF files)")
         m.analog_channels[role] = t
     for name, t in data.get("sampled", {}).items():
         check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
@@ -745,6 +749,15 @@ def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file"
         else:
             out[key] = value
     return out
+
+
+def mapped_sensors_metadata(m: ImportMap, read: ChannelReader, scaling: dict, *, origin: str = "file") -> dict:
+    """The ``sensors`` metadata of a mapped import: the counters (:func:`counters_metadata`, else
+    :func:`sampled_encoder_metadata`), each analogue channel's table with its ``scaling``
+    entry (role -> ``{"scaling": ..., "stored": ...}``), the sampled signals and a cam."""
+    return {"counters": counters_metadata(m, read, origin=origin) or sampled_encoder_metadata(m),
+            "adc": {r: {**t, **scaling.get(r, {})} for r, t in m.analog_channels.items()},
+            "sampled": {r: dict(t) for r, t in m.sampled.items()}, **sampled_cam_metadata(m)}
 
 
 def scaling_source(table: dict, props: dict) -> str:

@@ -39,6 +39,7 @@ SOURCES = {
     "can": "crankpress.acquire.can_source:CanToothSource",
     "can-log": "crankpress.acquire.can_import:CanLogSource",
     "tdms": "crankpress.acquire.tdms_import:TdmsSource",
+    "mdf": "crankpress.acquire.mdf_import:MdfSource",
     "csv": "crankpress.acquire.csv_import:CsvSource",
     "angle": "crankpress.acquire.angle_import:AngleSource",
     "nidaqmx": "crankpress.acquire.nidaqmx_source:NidaqmxSource",

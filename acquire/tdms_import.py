@@ -26,10 +26,8 @@ from .import_map import (
     ImportMap,
     MappedFileSource,
     build_blocks,
-    counters_metadata,
     load_map,
-    sampled_cam_metadata,
-    sampled_encoder_metadata,
+    mapped_sensors_metadata,
 )
 from .sources import SourceError
 
@@ -196,11 +194,7 @@ class TdmsSource(MappedFileSource):
 
     def metadata(self) -> dict:
         props = {k: _jsonable(v) for k, v in self._file.properties.items()}
-        scaling = self._scaling_metadata()
-        sensors = {"counters": (counters_metadata(self.map, self._read, origin=str(self.path))
-                                or sampled_encoder_metadata(self.map)),
-                   "adc": {r: {**t, **scaling.get(r, {})} for r, t in self.map.analog_channels.items()},
-                   "sampled": {r: dict(t) for r, t in self.map.sampled.items()}, **sampled_cam_metadata(self.map)}
+        sensors = mapped_sensors_metadata(self.map, self._read, self._scaling_metadata(), origin=str(self.path))
         return {"tdms": {"file": self.path.name, "properties": props, "mapping": self.map.text},
                 "sensors": sensors}
 
