@@ -1,8 +1,10 @@
 """Import angle-domain exports: cylinder pressure on a crank-angle axis (indicating systems, engine labs).
 
 ``crankpress import EXPORT.csv --map MAP.toml -o OUT.mcap`` (``.csv``, ``.tsv``, ``.txt`` with a
-mapping that has an ``[angle]`` table, or ``.xlsx``). The file is a table with a column of crank
-angles and one pressure column per cylinder, in one of three forms:
+mapping that has an ``[angle]`` table, or ``.xlsx``; or an MDF file, ``.mf4``/``.mdf``, whose
+channels lie on an angle master: :class:`~crankpress.acquire.mdf_import.MdfTable`, a channel
+name for a column). The file is a table with a column of crank angles and one pressure column
+per cylinder, in one of three forms:
 
 * **long**: the cycles stacked, one row per angle; a new cycle starts where ``cycle_column``
   changes or, without one, where the angle restarts (falls);
@@ -289,7 +291,8 @@ class AngleSource(Source):
         m = self.map
         a = m.angle
         if self.path.suffix.lower() in MDF_SUFFIXES:  # an MDF file's channels on an angle master
-            self.table: _Table | MdfTable = MdfTable(self.path, CYCLE_DEG / ANGLE_UNITS[a.get("unit", "deg")])
+            unit = a.get("unit", "deg")
+            self.table: _Table | MdfTable = MdfTable(self.path, unit, CYCLE_DEG / ANGLE_UNITS[unit])
         else:
             self.table = _Table(self.path, m)
         self.table.index(a["column"], "angle")

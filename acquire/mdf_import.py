@@ -197,7 +197,7 @@ class MdfFile:
         cg = self.mdf.groups[gi].channel_group
         src = getattr(cg, "acq_source", None)
         names = {str(getattr(cg, "acq_name", "") or ""), str(getattr(src, "name", "") or ""),
-                 str(getattr(src, "path", "") or ""), str(gi)}
+                 str(getattr(src, "path", "") or ""), str(getattr(cg, "comment", "") or ""), str(gi)}
         return names - {""}
 
     def present(self) -> str:
@@ -247,11 +247,16 @@ class MdfFile:
             return self._signals[key]
         with _quiet_asammdf():
             try:
-                self._signals[key] = self.mdf.get(group=w.group, index=w.index, raw=raw)
-                return self._signals[key]
+                sig = self.mdf.get(group=w.group, index=w.index, raw=raw)
             except Exception as exc:  # a damaged data block: zlib, struct, MdfException ...
                 raise SourceError(f"{self.path}: channel {w} cannot be read ({type(exc).__name__}: {exc}): the "
                                   "file is truncated or corrupt; save it again from the acquisition software") from None
+        bad = np.flatnonzero(np.asarray(sig.invalidation_bits)) if sig.invalidation_bits is not None else []
+        if len(bad):
+            raise SourceError(f"{self.path}: channel {w}: {len(bad)} samples are flagged invalid (the first is sample "
+                              f"{int(bad[0])}); export the channel without invalid samples, or map another")
+        self._signals[key] = sig
+        return sig
 
     def properties(self, w: _Where) -> dict:
         """The channel's comment properties (``<common_properties>``) and its ``unit_string``."""
@@ -332,7 +337,7 @@ class MdfSource(MappedFileSource):
                                   "remove it")
         self.block_s = block_s
         self.file = MdfFile(self.path)
-        self._start: tuple[str, float, float] | None = None  # (where, t0 s, rate Hz) of the first sampled channel
+        self._starts: dict[str, tuple[float, float]] = {}  # where -> (t0 s, rate Hz) of each sampled channel read
         self.duration_s = None
 
     def _channel(self, where: str, t: dict) -> _Where:
@@ -378,13 +383,14 @@ class MdfSource(MappedFileSource):
                               f"{name!r}; map channels on a time master (s) or an angle master")
         fs = master_rate_hz(t[:n], f"{self.path}: channel {w} ({where}), master {name!r}")
         t0 = float(t[0])
-        if self._start is None:
-            self._start = (where, t0, fs)
-        else:
-            w0, t00, fs0 = self._start
+        self._starts[where] = (t0, fs)
+        for w0, (t00, fs0) in self._starts.items():
             if abs(t0 - t00) > 0.5 / max(fs, fs0):
                 raise SourceError(f"{self.path}: channel {w} ({where}) starts at {t0:.9g} s, {w0} at {t00:.9g} s: "
                                   "the sampled channels must start together; export them over the same time")
+            if where.startswith("analog.") and w0.startswith("analog.") and fs != fs0:
+                raise SourceError(f"{self.path}: channel {w} ({where}) is sampled at {fs:.9g} Hz, {w0} at {fs0:.9g} "
+                                  "Hz: the analogue channels share one rate; export them at the same rate")
         return fs
 
     def _read(self, where: str, t: dict) -> tuple[np.ndarray, dict, float | None]:
@@ -451,14 +457,12 @@ class MdfSource(MappedFileSource):
         start = getattr(hd, "start_time", None)
         if start is not None:
             header["start_time"] = str(start)
-        self._start = None
         sensors = mapped_sensors_metadata(self.map, self._read, self._scaling_metadata(), origin=str(self.path))
         return {"mdf": {"file": self.path.name, "version": self.file.version, "header": header,
                         "mapping": self.map.text}, "sensors": sensors}
 
     def blocks(self) -> Iterator:
         self._sampled_notes: list[str] = []
-        self._start = None
         yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path),
                                 notes=self._sampled_notes)
 
@@ -477,10 +481,11 @@ class MdfTable:
     cycles (each 720 deg span from its first angle on), like a long table whose angle restarts.
     """
 
-    def __init__(self, path: Path, cycle: float) -> None:
+    def __init__(self, path: Path, unit: str, cycle: float) -> None:
         self.path = Path(path)
         self.file = MdfFile(self.path)
-        self.cycle = cycle  # one engine cycle in the file's angle unit
+        self.unit = unit  # the mapping's angle unit ([angle] unit)
+        self.cycle = cycle  # one engine cycle in that unit
         self.text = None
         masters = {self.file.master(g)[1]: g for g in range(len(self.file.mdf.groups)) if self.file.master(g)[1]}
         self._masters = masters
@@ -494,6 +499,10 @@ class MdfTable:
 
     def index(self, name: str, where: str) -> None:
         if name in self._masters and not any(w.name == name for w in self.file.channels):
+            unit = self.file.master(self._masters[name])[3]
+            if unit in ("deg", "rad") and unit != self.unit:
+                raise SourceError(f"{self.path}: the angle master {name!r} counts in {unit}, the mapping reads "
+                                  f"{self.unit}; set [angle] unit = \"{unit}\"")
             self._where[name] = self._masters[name]
             return
         w = self.file.find(where, name)

@@ -12,7 +12,7 @@ asammdf = pytest.importorskip("asammdf")
 nptdms = pytest.importorskip("nptdms")
 
 from asammdf import MDF, Signal  # noqa: E402
-from helpers.mdf import props_comment, write_mf4  # noqa: E402
+from helpers.mdf import write_mf4  # noqa: E402
 from helpers.tdms import MAP, _write_tdms  # noqa: E402
 from helpers.teeth import FS, tooth_signal  # noqa: E402
 
@@ -281,6 +281,31 @@ def test_angle_and_time_masters_each_need_their_mapping(tmp_path, original):
                                    'column = "Cylinder 1"\n', "a.toml")
     with pytest.raises(SourceError, match=r"'Cylinder 1' .* lies on the time master 'time', not an angle master"):
         AngleSource(time_mf4, angle_map)
+    rad = _mapping(tmp_path, ANGLE_MAP.replace("zero_deg = -30.0", 'unit = "rad"'), "rad.toml")
+    with pytest.raises(SourceError, match=r"the angle master 'CA \[deg\]' counts in deg, the mapping reads rad; "
+                                          r"set \[angle\] unit = \"deg\""):
+        AngleSource(mf4, rad)
+
+
+@pytest.mark.parametrize("rate_hz, start_s, needle", [
+    (10e3, 0.0, r"'MAP' \(group 1, 'Slow'\) \(analog.channels.p_man\) is sampled at 10000 Hz, analog.channels.p_cyl1 "
+                r"at 20000 Hz"),
+    (20e3, 0.01, r"'MAP' \(group 1, 'Slow'\) \(analog.channels.p_man\) starts at 0.01 s, analog.channels.p_cyl1 "
+                 r"at 0 s"),
+])
+def test_analogue_channels_of_other_groups_share_rate_and_start(tmp_path, rate_hz, start_s, needle):
+    n = 4000
+    p1 = (1000 + 50 * np.sin(np.arange(n) / 40)).astype(np.int16)
+    with MDF(version="4.10") as m:
+        m.append([Signal(p1, np.arange(n) / 20e3, name="P1", unit="bar", conversion={"a": 0.01, "b": 0.0})],
+                 acq_name="Fast")
+        k = int(n * rate_hz / 20e3)
+        m.append([Signal(np.full(k, 1000, np.int16), start_s + np.arange(k) / rate_hz, name="MAP", unit="bar",
+                         conversion={"a": 0.001, "b": 0.0})], acq_name="Slow")
+        m.save(tmp_path / "two.mf4", overwrite=True)
+    mapping = _mapping(tmp_path, '[analog.channels.p_cyl1]\nchannel = "P1"\n[analog.channels.p_man]\nchannel = "MAP"\n')
+    with pytest.raises(SourceError, match=needle):
+        list(MdfSource(tmp_path / "two.mf4", mapping).blocks())
 
 
 @pytest.mark.slow

@@ -36,7 +36,7 @@ from crankpress.acquire.sources import (
     source_for_file,
 )
 from crankpress.cli import main
-from crankpress.recording.blocks import BLOCK_TYPES, CounterBlock, ToothBlock, TruthCycle
+from crankpress.recording.blocks import BLOCK_TYPES, AnalogBlock, CounterBlock, ToothBlock, TruthCycle
 from crankpress.recording.codec import topic_for
 from crankpress.recording.reader import open_recording
 
@@ -183,6 +183,31 @@ def tdms_case(tmp_path, monkeypatch):
     def check(blocks):  # the 360 ppr edges of the simulated run, all of them
         n = sum(len(b) for b in blocks if isinstance(b, CounterBlock) and b.channel == "deg")
         assert n == sum(len(b) for b in orig.blocks("/raw/encoder/deg"))
+
+    return Case(lambda: cls.from_options(path, mapping=mapping), bad, check)
+
+
+@case("mdf")
+def mdf_case(tmp_path, monkeypatch):
+    pytest.importorskip("asammdf")
+    from helpers.mdf import write_mf4
+    from helpers.tdms import MAP
+
+    from crankpress.acquire.sim.testbed import SimTestBed
+
+    cls = source_class("mdf")
+    sim = tmp_path / "sim.mcap"
+    record(SimTestBed.from_options(cycles=2, seed=2, sample_rate=20e3), sim, progress=False)
+    orig = open_recording(sim)
+    path = write_mf4(tmp_path / "run.mf4", orig)
+    mapping = tmp_path / "map.toml"
+    mapping.write_text(MAP)
+    bad = bad_files(tmp_path, cls, ".mf4", mapping=mapping)
+    bad.append((str(path), lambda: drain(cls, path)))  # no --map
+
+    def check(blocks):  # the ADC codes of the simulated run, all of them
+        got = np.concatenate([b.codes for b in blocks if isinstance(b, AnalogBlock)])
+        assert np.array_equal(got, np.concatenate([b.codes for b in orig.blocks("/raw/adc")]))
 
     return Case(lambda: cls.from_options(path, mapping=mapping), bad, check)
 
@@ -356,7 +381,7 @@ def check_contract(cls, c: Case, tmp_path) -> list:
 
 
 def test_the_registry_is_the_built_ins():
-    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "csv", "angle", "nidaqmx", "sim-teeth"]
+    assert list(SOURCES) == ["sim", "can", "can-log", "tdms", "mdf", "csv", "angle", "nidaqmx", "sim-teeth"]
     assert set(SOURCES) <= set(REGISTERED)
 
 

@@ -59,6 +59,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.capture",
     "crankpress.acquire.csv_import",
     "crankpress.acquire.import_map",
+    "crankpress.acquire.mdf_import",
     "crankpress.acquire.nidaqmx_source",
     "crankpress.acquire.sampled_edges",
     "crankpress.acquire.sources",
