@@ -451,9 +451,12 @@ class MdfSource(MappedFileSource):
         hd = self.file.mdf.header
         header = {k: _jsonable(getattr(hd, k, None)) for k in ("author", "department", "project", "subject")
                   if getattr(hd, k, None)}
-        comment = str(getattr(hd, "comment", "") or "")
+        comment = str(getattr(hd, "description", "") or getattr(hd, "comment", "") or "")  # the text of an XML one
         if comment:
             header["comment"] = comment
+        props = comment_properties(str(getattr(hd, "comment", "") or ""))
+        if props:
+            header["properties"] = {str(k): _jsonable(v) for k, v in props.items()}
         start = getattr(hd, "start_time", None)
         if start is not None:
             header["start_time"] = str(start)

@@ -407,10 +407,11 @@ def add_import(sub: argparse._SubParsersAction) -> None:
     readers = _file_sources()
     p = add_command(
         sub, "import", run_import,
-        help="import a TDMS, text/CSV (.csv .tsv .txt) or CAN log (.blf .asc .log .trc) file into an MCAP recording",
+        help="import a TDMS, MDF4 (.mf4), text/CSV (.csv .tsv .txt) or CAN log (.blf .asc .log .trc) file into an MCAP "
+             "recording",
         description=(
             "Turn a foreign recording into the same raw blocks a live recording holds. "
-            "TDMS (LabVIEW/NI, needs the tdms extra) and text/CSV exports need a mapping file "
+            "TDMS (LabVIEW/NI, needs the tdms extra), MDF4 (the mdf extra) and text/CSV exports need a mapping file "
             "(--map, docs/importing.md) from their channel names to roles; CAN logs are "
             "decoded with the tooth-stream layout (docs/can-frame-layout.md), frames of "
             "other identifiers are ignored. An existing output is never overwritten."
@@ -418,6 +419,7 @@ def add_import(sub: argparse._SubParsersAction) -> None:
         epilog=(
             "examples:\n"
             "  crankpress import run.tdms --map bed.toml -o recordings/run.mcap\n"
+            "  crankpress import run.mf4 --map bed.toml -o recordings/run.mcap\n"
             "  crankpress import vehicle.blf -o recordings/vehicle.mcap --tooth-id 0x3A0\n"
             "  crankpress import scope.csv --map hall.toml -o recordings/scope.mcap\n"
             "  crankpress import export.txt --map bench.toml -o recordings/bench.mcap"

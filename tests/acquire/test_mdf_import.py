@@ -75,7 +75,9 @@ def test_mdf4_gives_the_blocks_of_the_equivalent_tdms(tmp_path, original):
     assert m_md["sensors"] == t_md["sensors"]  # every scaling and the counters' trigger from the same properties
     assert m_md["sensors"]["counters"]["trigger_ticks"] == int(original.blocks("/raw/encoder/rev")[0].ticks[0])
     assert (m_md["mdf"]["file"], m_md["mdf"]["version"]) == ("run.mf4", "4.10")
-    assert "rig sim" in m_md["mdf"]["header"]["comment"] and m_md["mdf"]["mapping"] == MAP
+    assert m_md["mdf"]["header"]["comment"] == "rig sim" and m_md["mdf"]["mapping"] == MAP
+    assert m_md["mdf"]["header"]["properties"] == {"operator": "test"}  # as the TDMS file's root properties
+    assert t_md["tdms"]["properties"]["operator"] == "test"
     adc = np.concatenate([b.codes for b in original.blocks("/raw/adc")])
     np.testing.assert_array_equal(np.concatenate([b.codes for b in got if isinstance(b, AnalogBlock)]), adc)
 
@@ -115,6 +117,38 @@ def test_linear_conversion_is_the_scaling_like_a_daqmx_linear_chain(tmp_path, or
     assert (adc_p[0].channels[0].volts_per_code, adc_p[0].channels[0].volts_offset) == (1.0, 0.0)
     np.testing.assert_array_equal(np.concatenate([b.codes[:, 1] for b in adc_p]),  # the others stay codes
                                   np.concatenate([b.codes[:, 1] for b in adc]))
+
+
+def test_the_mapping_of_the_docs_reads_a_linear_and_a_table_conversion(tmp_path, original):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "importing.md").read_text()
+    body = text.split("## MDF4 (ASAM MDF)", 1)[1].split("\n## ", 1)[0]
+    (doc_map,) = re.findall(r"```toml\n(.*?)```", body, re.S)
+    chans = original.blocks("/raw/adc")[0].channels
+    a_bar = {c.name: c.volts_per_code * c.unit_per_volt for c in chans}
+
+    def convert(ch):
+        if ch.name == "p_man":  # an interpolating table, codes -> kPa
+            return {"raw_0": 0.0, "phys_0": 0.0, "raw_1": 32767.0, "phys_1": 32767.0 * a_bar["p_man"] * 100.0,
+                    "interpolation": True}, "kPa"
+        return {"a": a_bar[ch.name], "b": 0.0}, "bar"
+
+    mf4 = write_mf4(tmp_path / "bed.mf4", original, convert=convert)
+    with MdfSource(mf4, _mapping(tmp_path, doc_map)) as src:
+        adc = [b for b in src.blocks() if isinstance(b, AnalogBlock)]
+        md = src.metadata()["sensors"]["adc"]
+    assert [c.name for c in adc[0].channels] == ["p_cyl1", "p_man"]
+    assert adc[0].codes.dtype == np.float64  # one physical channel: the block holds float64
+    orig = original.blocks("/raw/adc")
+    np.testing.assert_array_equal(np.concatenate([b.codes[:, 0] for b in adc]),
+                                  np.concatenate([b.codes[:, 0] for b in orig]))
+    for role in ("p_cyl1", "p_man"):
+        np.testing.assert_allclose(np.concatenate([b.values(role) for b in adc]),
+                                   np.concatenate([b.values(role) for b in orig]), rtol=1e-12, atol=1e-12)
+    assert md["p_cyl1"]["stored"] == "int16 codes" and md["p_man"]["stored"] == "scaled float64"
+    assert md["p_man"]["scaling"].startswith("MDF conversion tabi")
 
 
 def test_a_name_in_several_groups_is_chosen_by_group_or_backslash(tmp_path, original):

@@ -20,18 +20,20 @@ def props_comment(text: str, props: dict) -> str:
     return f"<CNcomment><TX>{text}</TX><common_properties>{es}</common_properties></CNcomment>"
 
 
-def write_mf4(path, rec, *, linear=False, drop=None, adc_time=None, repeat_group=None):
+def write_mf4(path, rec, *, linear=False, convert=None, drop=None, adc_time=None, repeat_group=None):
     """``rec``'s counters and ADC codes as an MDF4 file: each counter train in its own group
     "Encoder" (ticks on a time master of the edge times, the timebase as a property), the ADC
     codes as int16 in group "ADC" on one time master.
 
     ``linear``: each ADC channel gets a linear conversion code -> bar (unit "bar") instead of the
-    crankpress scaling properties; ``drop``: a channel name left out; ``adc_time(t)`` returns
+    crankpress scaling properties; ``convert(ch)`` returns ``(conversion dict, unit)`` of ADC channel
+    ``ch`` (an asammdf conversion) or None for the default; ``drop``: a channel name left out; ``adc_time(t)`` returns
     the ADC master to write instead of ``t``; ``repeat_group``: the name of a second group with
     a copy of "Cylinder 1" (a name that then repeats across groups).
     """
     m = MDF(version="4.10")
-    m.header.comment = "<HDcomment><TX>rig sim</TX></HDcomment>"
+    m.header.comment = ('<HDcomment><TX>rig sim</TX><common_properties><e name="operator">test</e>'
+                        '</common_properties></HDcomment>')
     for role, name in {"rev": "rev ticks", "deg": "deg ticks"}.items():
         if name == drop:
             continue
@@ -51,6 +53,10 @@ def write_mf4(path, rec, *, linear=False, drop=None, adc_time=None, repeat_group
         if name == drop:
             continue
         x = np.ascontiguousarray(codes[:, j])
+        given = convert(ch) if convert is not None else None
+        if given is not None:
+            sigs.append(Signal(x, t, name=name, unit=given[1], conversion=given[0]))
+            continue
         if linear:
             a, b = ch.volts_per_code * ch.unit_per_volt, ch.volts_offset * ch.unit_per_volt + ch.unit_offset
             sigs.append(Signal(x, t, name=name, unit=ch.unit, conversion={"a": a, "b": b}))
