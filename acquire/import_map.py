@@ -652,8 +652,8 @@ def _read_counter(m, role, read, origin):
             i = int(bad[0]) + 1
             raise SourceError(f"{where}: value {int(ticks[i])} at index {i} is not after the previous value "
                               f"{int(ticks[i - 1])} (a step of {int(step[i - 1]) - (1 << bits) if step[i - 1] else 0} "
-                              f"ticks, modulo 2**{bits}): edge timestamps must increase; is it a period "
-                              "counter (kind = \"period\") or a reordered channel?")
+                              f"ticks, modulo 2**{bits}): edge timestamps must increase; set kind = \"period\" "
+                              "for a period counter, else check the channel (reordered or damaged?)")
     if "first_edge_ticks" in t and kind != CounterKind.PERIOD:
         raise SourceError(f"{where}: first_edge_ticks applies to kind = \"period\" trains only; an "
                           "edge-timestamp train is placed by [counters] trigger_ticks")

@@ -94,13 +94,13 @@ def open_mdf(path: str | Path) -> Any:
         from asammdf import MDF
     except ImportError as exc:
         raise SourceError("MDF import needs asammdf; install it: pip install 'crankpress[mdf]'") from exc
-    with _quiet_asammdf():
+    with _quiet_asammdf():  # raised outside, once the half-read file (held by the exception) is collected
         try:
             return MDF(str(path))
         except Exception as exc:  # asammdf raises MdfException, ValueError, struct.error ... on a bad file
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise SourceError(f"{path}: cannot be read as MDF ({why}): the file is truncated or corrupt; "
-                              "save it again from the acquisition software") from None
+    raise SourceError(f"{path}: cannot be read as MDF ({why}): the file is truncated or corrupt; "
+                      "save it again from the acquisition software")
 
 
 def master_rate_hz(t: np.ndarray, where: str) -> float:
@@ -245,12 +245,15 @@ class MdfFile:
         key = (w.group, w.index, raw)
         if key in self._signals:
             return self._signals[key]
+        why = ""
         with _quiet_asammdf():
             try:
                 sig = self.mdf.get(group=w.group, index=w.index, raw=raw)
             except Exception as exc:  # a damaged data block: zlib, struct, MdfException ...
-                raise SourceError(f"{self.path}: channel {w} cannot be read ({type(exc).__name__}: {exc}): the "
-                                  "file is truncated or corrupt; save it again from the acquisition software") from None
+                why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        if why:
+            raise SourceError(f"{self.path}: channel {w} cannot be read ({why}): the file is truncated or corrupt; "
+                              "save it again from the acquisition software")
         bad = np.flatnonzero(np.asarray(sig.invalidation_bits)) if sig.invalidation_bits is not None else []
         if len(bad):
             raise SourceError(f"{self.path}: channel {w}: {len(bad)} samples are flagged invalid (the first is sample "

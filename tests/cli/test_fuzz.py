@@ -1,6 +1,6 @@
 """Seeded fuzzing of every kind of file a user hands crankpress, through the real CLI.
 
-Each input kind (TDMS files, CSV exports, CAN logs (BLF, ASC, candump, TRC), import mappings of
+Each input kind (TDMS and MDF4 files, CSV exports, CAN logs (BLF, ASC, candump, TRC), import mappings of
 TDMS and CSV files, engine descriptions, simulator configurations, calibration tables, model files,
 raw and processed recordings) is mutated and truncated at random (seeded: a failure is
 reproducible from its case number), and the command that reads it is run in-process
@@ -228,6 +228,7 @@ def inputs(tmp_path_factory):
     pytest.importorskip("nptdms")
     import can
     from helpers.can_logs import ecu
+    from helpers.mdf import write_mf4
     from helpers.own_data_files import BENCH_FS, bench_signals, doc_files, write_bench_csv
     from helpers.tdms import _write_tdms
 
@@ -251,6 +252,7 @@ def inputs(tmp_path_factory):
                      "--val-cycles", "5", "--prior", "lagged", "--quiet"]) == 0
     tdms = d / "bed.tdms"
     _write_tdms(tdms, open_recording(short))
+    mf4 = write_mf4(d / "bed.mf4", open_recording(short))  # the same channels as MDF4
     tutorial = (Path(__file__).resolve().parents[2] / "docs" / "tutorial.md").read_text()
     mapping = d / "bed.toml"
     mapping.write_text(re.search(r"```toml\n(.*?)```", tutorial, re.S).group(1))
@@ -272,7 +274,7 @@ def inputs(tmp_path_factory):
     write_bench_csv(bench, t, enc_v, tdc_v, p_volts)
     bench_map.write_text(doc_files()["bench.toml"])
     return {"dir": d, "raw": raw, "short": short, "enc": enc, "proc": proc, "model": model.with_suffix(".json"),
-            "tdms": tdms, "map": mapping, "logs": logs, "engine": engine, "sim": sim, "bench": bench,
+            "tdms": tdms, "mf4": mf4, "map": mapping, "logs": logs, "engine": engine, "sim": sim, "bench": bench,
             "bench_map": bench_map}
 
 
@@ -299,6 +301,16 @@ def test_fuzz_tdms_files(inputs, tmp_path, monkeypatch):
         bad = tmp_path / f"t{i}.tdms"
         bad.write_bytes(mutate_bytes(data, rng))
         out = tmp_path / f"t{i}.mcap"
+        run_case(["import", str(bad), "--map", str(inputs["map"]), "-o", str(out)], [out], monkeypatch)
+
+
+@pytest.mark.slow
+def test_fuzz_mdf_files(inputs, tmp_path, monkeypatch):
+    data = inputs["mf4"].read_bytes()
+    for i, rng in _cases(102):
+        bad = tmp_path / f"f{i}.mf4"
+        bad.write_bytes(mutate_bytes(data, rng))
+        out = tmp_path / f"f{i}.mcap"
         run_case(["import", str(bad), "--map", str(inputs["map"]), "-o", str(out)], [out], monkeypatch)
 
 
