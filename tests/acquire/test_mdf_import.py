@@ -151,6 +151,20 @@ def test_the_mapping_of_the_docs_reads_a_linear_and_a_table_conversion(tmp_path,
     assert md["p_man"]["scaling"].startswith("MDF conversion tabi")
 
 
+def test_an_mdf3_file_reads_like_the_mdf4_it_was_converted_from(tmp_path, original):
+    mf4 = write_mf4(tmp_path / "lin.mf4", original, linear=True)
+    with MDF(str(mf4)) as f:
+        f.convert("3.30").save(tmp_path / "lin.mdf", overwrite=True)
+    # MDF3 has no acquisition names nor XML comments: the channels by name alone, the timebase stated
+    text = MAP.replace('group = "Encoder"\n', "timebase_hz = 80e6\n").replace('group = "ADC"\n', "")
+    mapping = _mapping(tmp_path, text, "v3.toml")
+    with MdfSource(tmp_path / "lin.mdf", mapping) as m3, MdfSource(mf4, mapping) as m4:
+        got, want = list(m3.blocks()), list(m4.blocks())
+        assert m3.metadata()["mdf"]["version"] == "3.30"
+    for i, (a, b) in enumerate(zip(got, want, strict=True)):
+        same(a, b, f"block {i}")
+
+
 def test_a_name_in_several_groups_is_chosen_by_group_or_backslash(tmp_path, original):
     mf4 = write_mf4(tmp_path / "rep.mf4", original, repeat_group="Spare")
     nogroup = MAP.replace('group = "ADC"\nchannel = "Cylinder 1"', 'channel = "Cylinder 1"')
