@@ -63,8 +63,8 @@ _MAPPING_SCALE_KEYS = ("volts_per_code", "volts_offset")
 
 @contextlib.contextmanager
 def _quiet_asammdf() -> Iterator[None]:
-    """asammdf logs its own errors and leaves half-built objects whose ``__del__`` fails; the
-    import reports one clear error instead."""
+    """asammdf logs its own errors and leaves half-built objects whose ``__del__`` fails (collect
+    them inside, :func:`_collect`); the import reports one clear error instead."""
     log = logging.getLogger("asammdf")
     level, hook = log.level, sys.unraisablehook
     log.setLevel(logging.CRITICAL)
@@ -72,11 +72,15 @@ def _quiet_asammdf() -> Iterator[None]:
     try:
         yield
     finally:
-        import gc
-
-        gc.collect()
         log.setLevel(level)
         sys.unraisablehook = hook
+
+
+def _collect() -> None:
+    """Collect what a failed asammdf call left (inside :func:`_quiet_asammdf`, after the exception is gone)."""
+    import gc
+
+    gc.collect()
 
 
 def open_mdf(path: str | Path) -> Any:
@@ -99,6 +103,7 @@ def open_mdf(path: str | Path) -> Any:
             return MDF(str(path))
         except Exception as exc:  # asammdf raises MdfException, ValueError, struct.error ... on a bad file
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        _collect()
     raise SourceError(f"{path}: cannot be read as MDF ({why}): the file is truncated or corrupt; "
                       "save it again from the acquisition software")
 
@@ -251,6 +256,8 @@ class MdfFile:
                 sig = self.mdf.get(group=w.group, index=w.index, raw=raw)
             except Exception as exc:  # a damaged data block: zlib, struct, MdfException ...
                 why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            if why:
+                _collect()
         if why:
             raise SourceError(f"{self.path}: channel {w} cannot be read ({why}): the file is truncated or corrupt; "
                               "save it again from the acquisition software")
