@@ -191,6 +191,7 @@ class MdfFile:
                 if ci != master:
                     self.channels.append(_Where(gi, ci, ch.name, label))
         if not any(int(g.channel_group.cycles_nr) for g in self.mdf.groups):
+            self.mdf.close()
             raise SourceError(f"{self.path}: the MDF file holds no data (no channel group with samples); export the "
                               "recording again with its data")
 

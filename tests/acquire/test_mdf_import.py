@@ -225,6 +225,10 @@ def test_truncated_foreign_and_empty_files_are_one_clear_line(tmp_path, original
         MdfSource(tmp_path / "empty.mf4", mapping)
     with pytest.raises(SourceError, match=r"nothere\.mf4: no such file"):
         MdfSource(tmp_path / "nothere.mf4", mapping)
+    with MDF(version="4.10") as nothing:
+        nothing.save(tmp_path / "nodata.mf4", overwrite=True)
+    with pytest.raises(SourceError, match=r"nodata\.mf4: the MDF file holds no data"):
+        MdfSource(tmp_path / "nodata.mf4", mapping)
     err = capfd.readouterr().err
     assert "Traceback" not in err and "ERROR" not in err  # asammdf's own log lines and __del__ noise held back
     edge = _mapping(tmp_path, MAP.replace('channel = "rev ticks"', 'column = "rev ticks"'), "col.toml")
