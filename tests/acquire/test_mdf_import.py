@@ -361,7 +361,7 @@ def test_analogue_channels_of_other_groups_share_rate_and_start(tmp_path, rate_h
 
 
 @pytest.mark.slow
-def test_cli_imports_an_mf4_and_help_does_not_load_asammdf(tmp_path, original):
+def test_cli_imports_an_mf4(tmp_path, original):
     mf4 = write_mf4(tmp_path / "run.mf4", original)
     out = tmp_path / "run.mcap"
     assert main(["import", str(mf4), "--map", str(_mapping(tmp_path)), "-o", str(out), "-q"]) == 0
@@ -374,6 +374,7 @@ def test_cli_imports_an_mf4_and_help_does_not_load_asammdf(tmp_path, original):
 
 
 
+@pytest.mark.slow
 def test_asammdf_is_imported_only_when_an_mdf_file_is_read():
     code = ("import sys\nfrom crankpress.acquire.sources import source_class\n"
             "cls = source_class('mdf')\nimport crankpress.acquire.angle_import\n"
