@@ -320,6 +320,22 @@ def test_angle_master_mdf_gives_the_blocks_of_the_csv_angle_import(tmp_path):
     np.testing.assert_array_equal(np.concatenate([b.codes for b in rec.blocks("/raw/adc")]), p.reshape(-1, 2))
 
 
+def test_wide_angle_mdf_one_channel_per_cycle_gives_the_long_form_blocks(tmp_path):
+    theta, p = _angle_export()
+    long_ = AngleSource(_write_angle_mf4(tmp_path / "long.mf4", theta, p), _mapping(tmp_path, ANGLE_MAP, "l.toml"))
+    sigs = [Signal(np.ascontiguousarray(p[k, :, c]), theta, name=f"P{c + 1} cycle {k + 1}", unit="bar",
+                   master_metadata=("CA [deg]", 2)) for c in range(2) for k in range(p.shape[0])]
+    with MDF(version="4.10") as m:
+        m.append(sigs, acq_name="Indicating", common_timebase=True)
+        m.save(tmp_path / "wide.mf4", overwrite=True)
+    wide_map = ANGLE_MAP.replace('column = "P1 [bar]"', 'columns = "P1 cycle *"').replace(
+        'column = "P2 [bar]"', 'columns = "P2 cycle *"')
+    wide = AngleSource(tmp_path / "wide.mf4", _mapping(tmp_path, wide_map, "w.toml"))
+    assert (wide.form, long_.form) == ("wide", "long")
+    for i, (x, y) in enumerate(zip(wide.blocks(), long_.blocks(), strict=True)):
+        same(x, y, f"block {i}")
+
+
 def test_angle_and_time_masters_each_need_their_mapping(tmp_path, original):
     theta, p = _angle_export(cycles=2)
     mf4 = _write_angle_mf4(tmp_path / "angle.mf4", theta, p)
