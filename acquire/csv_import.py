@@ -43,6 +43,7 @@ import numpy as np
 from ..plausibility import PressureSpan
 from ..recording.blocks import AnalogBlock, Marker
 from .import_map import (
+    UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
     _wheel_of,
@@ -74,7 +75,7 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: Rows of the time column from which the sample rate is taken (a fixed count: the rate does
 #: not depend on how the file is cut into blocks).
 RATE_ROWS = 100_001
-_UNIFORM_TOL = 0.01
+_UNIFORM_TOL = UNIFORM_STEP_TOL
 #: Decimal places searched for the printed precision of a time column (``time_quantum``).
 _MAX_DECIMALS = 15
 _EPS = float(np.finfo(np.float64).eps)

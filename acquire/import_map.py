@@ -95,7 +95,7 @@ __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_e
            "check_speed", "check_rate",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
-           "mapped_sensors_metadata"]
+           "mapped_sensors_metadata", "UNIFORM_STEP_TOL"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
@@ -118,6 +118,9 @@ _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth
 SAMPLED_ADVICE = "check the thresholds (low/high, or auto_level/auto_hysteresis), falling and glitch_us"
 EDGE_LIST_ADVICE = "check falling (the other edge may give the clean gap) and glitch_us"
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
+#: Largest departure of a step of a file's time axis (a CSV time column, an MDF time master)
+#: from its usual step, as a fraction of it: within it the samples are uniform.
+UNIFORM_STEP_TOL = 0.01
 
 
 @dataclass

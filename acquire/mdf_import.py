@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .import_map import (
+    UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
     build_blocks,
@@ -51,8 +52,6 @@ __all__ = ["MdfSource", "MdfFile", "MdfTable", "MDF_SUFFIXES", "open_mdf", "mast
 
 #: File suffixes of MDF files (MDF4 ``.mf4``; ``.mdf`` of any version).
 MDF_SUFFIXES = (".mf4", ".mdf")
-#: Largest departure of one master step from the mean step, as a fraction of it.
-UNIFORM_TOL = 0.01
 #: Significant digits a rate taken from float64 time stamps is read to.
 RATE_DIGITS = 12
 _SYNC_TIME, _SYNC_ANGLE = 1, 2
@@ -111,7 +110,8 @@ def open_mdf(path: str | Path) -> Any:
 def master_rate_hz(t: np.ndarray, where: str) -> float:
     """The sample rate of a uniform master ``t`` (s): the mean step's inverse to
     :data:`RATE_DIGITS` significant digits; a :class:`SourceError` naming ``where`` and the
-    first sample whose step departs from the mean by more than :data:`UNIFORM_TOL`."""
+    first sample whose step departs from the mean by more than
+    :data:`~crankpress.acquire.import_map.UNIFORM_STEP_TOL`."""
     t = np.asarray(t, dtype=np.float64)
     if t.size < 2:
         raise SourceError(f"{where}: {t.size} sample(s), too few for a sample rate; map a channel of at least 2")
@@ -120,7 +120,7 @@ def master_rate_hz(t: np.ndarray, where: str) -> float:
         raise SourceError(f"{where}: its master does not increase (from {t[0]:.9g} to {t[-1]:.9g}); export the "
                           "channel on a time master that counts up")
     dt = np.diff(t)
-    off = np.flatnonzero(np.abs(dt - step) > UNIFORM_TOL * step)
+    off = np.flatnonzero(np.abs(dt - step) > UNIFORM_STEP_TOL * step)
     if off.size:
         i = int(off[0]) + 1
         raise SourceError(f"{where}: the master steps by {dt[i - 1]:.9g} s into sample {i} (t = {t[i]:.9g} s), its "
