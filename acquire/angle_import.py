@@ -273,7 +273,7 @@ class AngleSource(Source):
 
     name = "angle"
     suffixes = (".xlsx",)
-    description = "angle-domain export (pressure per crank angle; .xlsx, or .csv/.txt with [angle] in --map)"
+    description = "angle-domain export (pressure per crank angle; .xlsx, or .csv/.txt/.mf4 with [angle] in --map)"
     options = (
         Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
                dest="mapping"),

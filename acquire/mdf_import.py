@@ -254,7 +254,8 @@ class MdfFile:
         why = ""
         with _quiet_asammdf():
             try:
-                sig = self.mdf.get(group=w.group, index=w.index, raw=raw)
+                # every sample with its invalidation flags (asammdf would drop the invalid ones): refused below
+                sig = self.mdf.get(group=w.group, index=w.index, raw=raw, ignore_invalidation_bits=True)
             except Exception as exc:  # a damaged data block: zlib, struct, MdfException ...
                 why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
             if why:
@@ -262,9 +263,10 @@ class MdfFile:
         if why:
             raise SourceError(f"{self.path}: channel {w} cannot be read ({why}): the file is truncated or corrupt; "
                               "save it again from the acquisition software")
-        bad = np.flatnonzero(np.asarray(sig.invalidation_bits)) if sig.invalidation_bits is not None else []
-        if len(bad):
-            raise SourceError(f"{self.path}: channel {w}: {len(bad)} samples are flagged invalid (the first is sample "
+        flags = sig.invalidation_bits
+        bad = np.flatnonzero(np.asarray(flags if flags is not None else np.zeros(0, bool)))
+        if bad.size:
+            raise SourceError(f"{self.path}: channel {w}: {bad.size} samples are flagged invalid (the first is sample "
                               f"{int(bad[0])}); export the channel without invalid samples, or map another")
         self._signals[key] = sig
         return sig

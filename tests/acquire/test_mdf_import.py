@@ -236,6 +236,20 @@ def test_truncated_foreign_and_empty_files_are_one_clear_line(tmp_path, original
         MdfSource(tmp_path / "whole.mf4", edge)
 
 
+def test_samples_flagged_invalid_are_refused(tmp_path):
+    n = 2000
+    invalid = np.zeros(n, bool)
+    invalid[[700, 1500]] = True
+    with MDF(version="4.10") as m:
+        m.append([Signal((1000 + np.arange(n) % 50).astype(np.int16), np.arange(n) / 20e3, name="P1", unit="bar",
+                         conversion={"a": 0.01, "b": 0.0}, invalidation_bits=invalid)], acq_name="ADC")
+        m.save(tmp_path / "inv.mf4", overwrite=True)
+    mapping = _mapping(tmp_path, '[analog.channels.p_cyl1]\nchannel = "P1"\n')
+    with pytest.raises(SourceError, match=r"inv\.mf4: channel 'P1' \(group 0, 'ADC'\): 2 samples are flagged invalid "
+                                          r"\(the first is sample 700\)"):
+        list(MdfSource(tmp_path / "inv.mf4", mapping).blocks())
+
+
 def test_sampled_tooth_wheel_signal_gives_the_tdms_blocks(tmp_path):
     x, _fs, t_true = tooth_signal(4, revs=3)
     mf4 = tmp_path / "hall.mf4"
