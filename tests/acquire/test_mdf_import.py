@@ -165,6 +165,33 @@ def test_an_mdf3_file_reads_like_the_mdf4_it_was_converted_from(tmp_path, origin
         same(a, b, f"block {i}")
 
 
+def test_an_mdf4_export_of_a_recording_imports_back_to_its_raw_data(tmp_path, original):
+    """crankpress export --format mdf4, then import: the counters and ADC codes as recorded, the
+    values as the export's conversions give them (the scaling folded into one linear step)."""
+    from crankpress.process.mdf_export import export_mdf4
+
+    mf4 = tmp_path / "export.mf4"
+    export_mdf4(original.path, mf4)
+    text = ('[counters.rev]\ngroup = "encoder rev"\nchannel = "rev_ticks"\ntimebase_hz = 80e6\n'
+            '[counters.deg]\nchannel = "deg_ticks\\\\encoder deg"\ntimebase_hz = 80e6\n'
+            + "".join(f'[analog.channels.{r}]\ngroup = "adc"\nchannel = "{r}"\n'
+                      for r in ("p_cyl1", "p_cyl2", "p_cyl3", "p_man")))
+    with MdfSource(mf4, _mapping(tmp_path, text, "back.toml")) as src:
+        got = list(src.blocks())
+        md = src.metadata()
+    for role in ("rev", "deg"):
+        mine = [b for b in got if isinstance(b, CounterBlock) and b.channel == role]
+        np.testing.assert_array_equal(np.concatenate([b.ticks for b in mine]),
+                                      np.concatenate([b.ticks for b in original.blocks(f"/raw/encoder/{role}")]))
+    assert md["sensors"]["counters"]["trigger_ticks"] == int(original.blocks("/raw/encoder/rev")[0].ticks[0])
+    adc, orig = [b for b in got if isinstance(b, AnalogBlock)], original.blocks("/raw/adc")
+    np.testing.assert_array_equal(np.concatenate([b.codes for b in adc]), np.concatenate([b.codes for b in orig]))
+    assert adc[0].sample_rate_hz == orig[0].sample_rate_hz
+    for role in ("p_cyl1", "p_man"):
+        np.testing.assert_allclose(np.concatenate([b.values(role) for b in adc]),
+                                   np.concatenate([b.values(role) for b in orig]), rtol=1e-15, atol=1e-12)
+
+
 def test_a_name_in_several_groups_is_chosen_by_group_or_backslash(tmp_path, original):
     mf4 = write_mf4(tmp_path / "rep.mf4", original, repeat_group="Spare")
     nogroup = MAP.replace('group = "ADC"\nchannel = "Cylinder 1"', 'channel = "Cylinder 1"')
