@@ -1,8 +1,10 @@
 """Import angle-domain exports: cylinder pressure on a crank-angle axis (indicating systems, engine labs).
 
 ``crankpress import EXPORT.csv --map MAP.toml -o OUT.mcap`` (``.csv``, ``.tsv``, ``.txt`` with a
-mapping that has an ``[angle]`` table, or ``.xlsx``). The file is a table with a column of crank
-angles and one pressure column per cylinder, in one of three forms:
+mapping that has an ``[angle]`` table, or ``.xlsx``; or an MDF file, ``.mf4``/``.mdf``, whose
+channels lie on an angle master: :class:`~crankpress.acquire.mdf_import.MdfTable`, a channel
+name for a column). The file is a table with a column of crank angles and one pressure column
+per cylinder, in one of three forms:
 
 * **long**: the cycles stacked, one row per angle; a new cycle starts where ``cycle_column``
   changes or, without one, where the angle restarts (falls);
@@ -45,6 +47,7 @@ from ..plausibility import PRESSURE_UNITS, SPEED_RANGE_RPM, PressureSpan, speed_
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
 from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
+from .mdf_import import MDF_SUFFIXES, MdfTable
 from .sources import Option, Source, SourceError
 from .text_table import TextTable
 
@@ -270,7 +273,7 @@ class AngleSource(Source):
 
     name = "angle"
     suffixes = (".xlsx",)
-    description = "angle-domain export (pressure per crank angle; .xlsx, or .csv/.txt with [angle] in --map)"
+    description = "angle-domain export (pressure per crank angle; .xlsx, or .csv/.txt/.mf4 with [angle] in --map)"
     options = (
         Option("--map", Path, "mapping file (TOML) from the file's channels to roles (docs/importing.md)",
                dest="mapping"),
@@ -287,7 +290,11 @@ class AngleSource(Source):
         self.map = mapping if isinstance(mapping, AngleMap) else load_angle_map(mapping)
         m = self.map
         a = m.angle
-        self.table = _Table(self.path, m)
+        if self.path.suffix.lower() in MDF_SUFFIXES:  # an MDF file's channels on an angle master
+            unit = a.get("unit", "deg")
+            self.table: _Table | MdfTable = MdfTable(self.path, unit, CYCLE_DEG / ANGLE_UNITS[unit])
+        else:
+            self.table = _Table(self.path, m)
         self.table.index(a["column"], "angle")
         for key in ("cycle_column", "speed_column"):
             if key in a:
