@@ -219,7 +219,8 @@ class _Exporter:
         self.edges, e = edges_step(self.edges, b)
         g = self.group((topic,), f"encoder {b.channel}", f"{topic}: {b.kind.name.lower()} counter, {b.bits} bit at "
                        f"{b.timebase_hz:g} Hz; time = unwrapped ticks since the start trigger / timebase",
-                       self.time, [_Column(f"{b.channel}_ticks", "ticks", "the counter value as latched"),
+                       self.time, [_Column(f"{b.channel}_ticks", "ticks", _with_properties(
+                                       "the counter value as latched", timebase_hz=b.timebase_hz, bits=b.bits)),
                                    _Column(f"{b.channel}_edge", "1", "edge number (0 = the first)")])
         g.add(e.seconds(), [np.asarray(b.ticks), np.arange(b.first_edge, b.first_edge + len(b), dtype=np.int64)])
 
@@ -289,6 +290,17 @@ class _Exporter:
     def close(self) -> None:
         for g in self.groups.values():
             g.flush()
+
+
+def _with_properties(text: str, **properties: float) -> str:
+    """An MDF4 channel comment (``CNcomment``): ``text`` and ``properties`` as its ``common_properties``,
+    which crankpress's MDF4 import reads like a TDMS channel's properties (a counter's ``timebase_hz``)."""
+    root = ET.Element("CNcomment")
+    ET.SubElement(root, "TX").text = text
+    props = ET.SubElement(root, "common_properties")
+    for name, value in properties.items():
+        ET.SubElement(props, "e", name=name, type="integer" if isinstance(value, int) else "float").text = repr(value)
+    return ET.tostring(root, encoding="unicode")
 
 
 def _header_comment(info: RecordingInfo, metadata: dict, src: Path, sha256: str) -> str:

@@ -172,8 +172,8 @@ def test_an_mdf4_export_of_a_recording_imports_back_to_its_raw_data(tmp_path, or
 
     mf4 = tmp_path / "export.mf4"
     export_mdf4(original.path, mf4)
-    text = ('[counters.rev]\ngroup = "encoder rev"\nchannel = "rev_ticks"\ntimebase_hz = 80e6\n'
-            '[counters.deg]\nchannel = "deg_ticks\\\\encoder deg"\ntimebase_hz = 80e6\n'
+    text = ('[counters.rev]\ngroup = "encoder rev"\nchannel = "rev_ticks"\n'  # the timebase: the export's
+            '[counters.deg]\nchannel = "deg_ticks\\\\encoder deg"\n'
             + "".join(f'[analog.channels.{r}]\ngroup = "adc"\nchannel = "{r}"\n'
                       for r in ("p_cyl1", "p_cyl2", "p_cyl3", "p_man")))
     with MdfSource(mf4, _mapping(tmp_path, text, "back.toml")) as src:
@@ -184,6 +184,7 @@ def test_an_mdf4_export_of_a_recording_imports_back_to_its_raw_data(tmp_path, or
         np.testing.assert_array_equal(np.concatenate([b.ticks for b in mine]),
                                       np.concatenate([b.ticks for b in original.blocks(f"/raw/encoder/{role}")]))
     assert md["sensors"]["counters"]["trigger_ticks"] == int(original.blocks("/raw/encoder/rev")[0].ticks[0])
+    assert [b.timebase_hz for b in got if isinstance(b, CounterBlock)][:1] == [80e6]
     adc, orig = [b for b in got if isinstance(b, AnalogBlock)], original.blocks("/raw/adc")
     np.testing.assert_array_equal(np.concatenate([b.codes for b in adc]), np.concatenate([b.codes for b in orig]))
     assert adc[0].sample_rate_hz == orig[0].sample_rate_hz
