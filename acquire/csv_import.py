@@ -43,6 +43,7 @@ import numpy as np
 from ..plausibility import PressureSpan
 from ..recording.blocks import AnalogBlock, Marker
 from .import_map import (
+    UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
     _wheel_of,
@@ -60,7 +61,6 @@ from .import_map import (
     scaling_source,
     stated_wheel,
 )
-from .sampled_edges import counter_block, detect_wheel, drop_glitches, find_gaps, gap_quality, tooth_block
 from .sources import Option, SourceError
 from .text_table import TextTable, mapping_chunk_bytes
 
@@ -74,7 +74,7 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: Rows of the time column from which the sample rate is taken (a fixed count: the rate does
 #: not depend on how the file is cut into blocks).
 RATE_ROWS = 100_001
-_UNIFORM_TOL = 0.01
+_UNIFORM_TOL = UNIFORM_STEP_TOL
 #: Decimal places searched for the printed precision of a time column (``time_quantum``).
 _MAX_DECIMALS = 15
 _EPS = float(np.finfo(np.float64).eps)
@@ -454,6 +454,8 @@ class _EdgeList:
     """
 
     def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
+        from .sampled_edges import drop_glitches, find_gaps
+
         self.name, self.t, self.block_s = name, table, src.block_s
         where = f"edges.{name}"
         origin = str(table_reader.path)
@@ -500,6 +502,8 @@ class _EdgeList:
     def _polarity(self, origin: str, where: str, rising: np.ndarray, falling: np.ndarray) -> bool:
         """``falling`` as stated, else the edge whose gap is clean in more revolutions; a note
         either way, suggesting the other edge when the used one loses most revolutions."""
+        from .sampled_edges import detect_wheel, gap_quality
+
         stated = stated_wheel(where, self.t)
         guesses = {fall: detect_wheel(e) for fall, e in ((False, rising), (True, falling))}
         found = [g.wheel for g in guesses.values() if g is not None and g.wheel is not None]
@@ -535,6 +539,8 @@ class _EdgeList:
 
     def blocks(self) -> Iterator:
         """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
+        from .sampled_edges import counter_block, tooth_block
+
         edges = self.edges
         topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
         out: list = [Marker(float(g), "glitch", f"edges.{self.name}: transitions narrower than "

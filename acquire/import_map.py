@@ -67,18 +67,6 @@ from ..plausibility import (
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError
-from .sampled_edges import (
-    GLITCH_US,
-    counter_block,
-    detect_wheel,
-    drop_glitches,
-    extract_edges,
-    extract_edges_auto,
-    find_gaps,
-    merge_split_teeth,
-    tooth_block,
-    transitions,
-)
 from .sources import Option, Source, SourceError
 
 #: ``read(where, table) -> (values, properties, sample_rate_hz or None)`` of one mapped channel
@@ -94,7 +82,8 @@ __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_e
            "place_counters", "counters_metadata", "check_pressure_samples", "add_pressure_samples",
            "check_speed", "check_rate",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
-           "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE"]
+           "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
+           "mapped_sensors_metadata", "UNIFORM_STEP_TOL"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
@@ -103,7 +92,7 @@ ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks"}
-_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step"}
+_ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step", "values"}
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
@@ -117,6 +106,9 @@ _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth
 SAMPLED_ADVICE = "check the thresholds (low/high, or auto_level/auto_hysteresis), falling and glitch_us"
 EDGE_LIST_ADVICE = "check falling (the other edge may give the clean gap) and glitch_us"
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
+#: Largest departure of a step of a file's time axis (a CSV time column, an MDF time master)
+#: from its usual step, as a fraction of it: within it the samples are uniform.
+UNIFORM_STEP_TOL = 0.01
 
 
 @dataclass
@@ -288,6 +280,9 @@ def load_map(path: str | Path) -> ImportMap:
                                      and math.isfinite(step) and step > 0):
             raise SourceError(f"mapping: analog.channels.{role}.quantise_step = {step!r}; it must be a "
                               "number > 0 (the code step, in the units of the samples, e.g. volts)")
+        if t.get("values", "raw") not in ("raw", "physical"):
+            raise SourceError(f"mapping: analog.channels.{role}.values = {t['values']!r}; use \"raw\" (the codes, "
+                              "the file's conversion as their scaling) or \"physical\" (converted values; MDF files)")
         m.analog_channels[role] = t
     for name, t in data.get("sampled", {}).items():
         check_keys(f"sampled.{name}", t, _SAMPLED_KEYS)
@@ -346,6 +341,8 @@ def glitch_us_of(table: dict, kind: str) -> float:
     """The glitch width of a mapped tooth, cam or encoder signal, us: ``glitch_us``, else
     :data:`~crankpress.acquire.sampled_edges.GLITCH_US` for teeth and cams and 0 (off) for
     encoder trains, whose pitch (up to thousands of marks a revolution) the mapping does not say."""
+    from .sampled_edges import GLITCH_US
+
     if "glitch_us" in table:
         return float(table["glitch_us"])
     return 0.0 if kind == "encoder" else float(GLITCH_US)
@@ -427,6 +424,8 @@ def _sampled_edges(origin, name, t, v, fs):
     """Edge times of a sampled channel (fixed thresholds, or automatic ones) of its polarity,
     with its glitches dropped (:func:`~crankpress.acquire.sampled_edges.drop_glitches` on the
     rising and falling edges together): ``(edges, glitch times, glitch width in us)``."""
+    from .sampled_edges import drop_glitches, extract_edges, extract_edges_auto, transitions
+
     def extract(falling):
         if "low" in t:
             return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
@@ -446,6 +445,8 @@ def _wheel_of(origin, name, t, edges, where=None):
     """The :class:`~crankpress.wheel.Wheel` of a tooth channel: from the mapping
     (:func:`stated_wheel`), checked against the data, or detected from the edge periods
     when the mapping states none. ``where`` names the table (default ``sampled.<name>``)."""
+    from .sampled_edges import detect_wheel
+
     where = where or f"sampled.{name}"
     advice = EDGE_LIST_ADVICE if where.startswith("edges.") else SAMPLED_ADVICE
     guess = detect_wheel(edges)
@@ -499,6 +500,8 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     notes : list, optional
         Gets a line per sampled signal: the glitches dropped.
     """
+    from .sampled_edges import counter_block, find_gaps, merge_split_teeth, tooth_block
+
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
     for tr in place_counters(m, read, origin=origin).trains:
         if tr.role == "rev":
@@ -648,8 +651,8 @@ def _read_counter(m, role, read, origin):
             i = int(bad[0]) + 1
             raise SourceError(f"{where}: value {int(ticks[i])} at index {i} is not after the previous value "
                               f"{int(ticks[i - 1])} (a step of {int(step[i - 1]) - (1 << bits) if step[i - 1] else 0} "
-                              f"ticks, modulo 2**{bits}): edge timestamps must increase; is it a period "
-                              "counter (kind = \"period\") or a reordered channel?")
+                              f"ticks, modulo 2**{bits}): edge timestamps must increase; set kind = \"period\" "
+                              "for a period counter, else check the channel (reordered or damaged?)")
     if "first_edge_ticks" in t and kind != CounterKind.PERIOD:
         raise SourceError(f"{where}: first_edge_ticks applies to kind = \"period\" trains only; an "
                           "edge-timestamp train is placed by [counters] trigger_ticks")
@@ -745,6 +748,15 @@ def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file"
         else:
             out[key] = value
     return out
+
+
+def mapped_sensors_metadata(m: ImportMap, read: ChannelReader, scaling: dict, *, origin: str = "file") -> dict:
+    """The ``sensors`` metadata of a mapped import: the counters (:func:`counters_metadata`, else
+    :func:`sampled_encoder_metadata`), each analogue channel's table with its ``scaling``
+    entry (role -> ``{"scaling": ..., "stored": ...}``), the sampled signals and a cam."""
+    return {"counters": counters_metadata(m, read, origin=origin) or sampled_encoder_metadata(m),
+            "adc": {r: {**t, **scaling.get(r, {})} for r, t in m.analog_channels.items()},
+            "sampled": {r: dict(t) for r, t in m.sampled.items()}, **sampled_cam_metadata(m)}
 
 
 def scaling_source(table: dict, props: dict) -> str:

@@ -9,9 +9,11 @@ an MDF4 file holds the whole recording.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
-from .options import add_command, add_input, add_output, add_overwrite, output_or_default
+from .options import add_command, add_input, add_output, add_overwrite, beside_input, output_or_default
 
 #: ``--format`` choices.
 FORMATS = ("parquet", "csv", "mdf4")
@@ -51,8 +53,11 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     add_input(p, "--prediction", expects="a `crankpress predict` output (.mcap)", default=None, metavar="PRED",
               help="parquet and csv, --what cycles: a `crankpress predict` output of FILE; its figures join "
                    "as reconstructed_<figure>")
-    add_output(p, "output file (default: beside the input, x_processed.mcap -> x_processed_cycles.parquet, "
-                  "x_processed_traces.csv with --what traces, x_processed.mf4)")
+    from ..recording.output import OutputKind
+
+    add_output(p, f"output file ({beside_input(OutputKind.PARQUET, WHAT_TAGS['cycles'], 'x_processed.mcap')}; "
+                  f"{WHAT_TAGS['traces']}.parquet with --what traces, .csv with --format csv, "
+                  f"{OutputKind.MDF4.suffix} with --format mdf4)")
     add_overwrite(p)
 
 
@@ -65,7 +70,7 @@ def run_export(args: argparse.Namespace) -> int:
                 raise ValueError(f"{flag}: an MDF4 file holds the whole recording (its traces, figures and "
                                  f"metadata); leave {flag} out, or choose --format parquet or csv")
         out = output_or_default(args, args.file, OutputKind.MDF4)
-        from ..process.mdf_export import export_mdf4  # type: ignore[import-not-found,unused-ignore]
+        from ..process.mdf_export import export_mdf4
 
         print(export_mdf4(args.file, out, overwrite=args.overwrite))
         return 0
@@ -79,17 +84,25 @@ def run_export(args: argparse.Namespace) -> int:
 
     inputs = tuple(p for p in (args.file, args.prediction) if p is not None)
     check_output(out, inputs=inputs, overwrite=args.overwrite, what=kind)  # before reading a large file
-    from ..process.cycle_table import cycle_table, recording_key, trace_table, write_table
+    from ..process.cycle_table import cycle_table, recording_key, trace_batches, trace_schema, write_table
 
     name = recording_key(Path(args.file), Path(args.file).parent)
     if what == "cycles":
         table = cycle_table(args.file, recording=name, predicted=args.prediction)
-        rows = "cycle x cylinder"
-    else:
-        table = trace_table(args.file, recording=name)
-        rows = "cycle x cylinder x crank angle"
-    write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
-    print(f"wrote {out}: {table.num_rows} rows ({rows}), {table.num_columns} columns")
+        write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
+        print(f"wrote {out}: {table.num_rows} rows (cycle x cylinder), {table.num_columns} columns")
+        return 0
+    counted = [0]
+
+    def counting(batches: Iterator[Any]) -> Iterator[Any]:
+        for b in batches:
+            counted[0] += b.num_rows
+            yield b
+
+    schema = trace_schema()
+    write_table(counting(trace_batches(args.file, recording=name)), out, fmt=args.format, schema=schema,
+                inputs=inputs, overwrite=args.overwrite)
+    print(f"wrote {out}: {counted[0]} rows (cycle x cylinder x crank angle), {len(schema)} columns")
     return 0
 
 
