@@ -314,7 +314,8 @@ class RecordingInfo:
         from .reader import open_recording
 
         rec = open_recording(self.path)
-        spans = [s for t in raw for b in (rec.end_blocks(t) or ()) if (s := block_span_s(b)) is not None]
+        spans = [s for ends in rec.end_blocks_of(raw).values() for b in (ends or ())
+                 if (s := block_span_s(b)) is not None]
         if not spans:
             return None
         return max(last for _, last in spans) - min(first for first, _ in spans)

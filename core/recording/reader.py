@@ -75,13 +75,15 @@ class Recording:
     ``format_version`` is the version the file was written with.
     """
 
-    def __init__(self, path: Path, metadata: dict[str, Any], root: dict[str, str], complete: bool) -> None:
+    def __init__(self, path: Path, metadata: dict[str, Any], root: dict[str, str], complete: bool, *,
+                 summary: Summary | None = None) -> None:
         self.path = path
         self.metadata = metadata
         self.root = root
         self.format_version = int(root.get("format_version", "0"))
         self.complete = complete
         self._summary: Summary | Literal[False] | None = None  # read on first use; False: none usable
+        self._file_summary: Summary | BaseException | None = summary  # the footer's summary, read once
 
     # -- records --------------------------------------------------------------
     def _records(self) -> Iterator[McapRecord]:
@@ -121,14 +123,31 @@ class Recording:
                 if decoded is not None:
                     yield decoded
 
+    def _read_summary(self) -> Summary | None:
+        """The summary section of a complete file (None without one), read from the file once.
+
+        Raises
+        ------
+        Exception
+            What the mcap reader raises on a damaged summary (every call).
+        """
+        if self._file_summary is None:
+            try:
+                with open(self.path, "rb") as f:
+                    self._file_summary = make_reader(f).get_summary()
+            except _DAMAGE as exc:
+                self._file_summary = exc
+        if isinstance(self._file_summary, BaseException):
+            raise self._file_summary
+        return self._file_summary
+
     def _index(self) -> Summary | None:
         """The summary, when the file is complete and has a chunk index (else None)."""
         if not self.complete:
             return None
         if self._summary is None:
             try:
-                with open(self.path, "rb") as f:
-                    summary = make_reader(f).get_summary()
+                summary = self._read_summary()
             except _DAMAGE:
                 summary = None
             self._summary = summary if summary is not None and summary.chunk_indexes else False
@@ -166,29 +185,43 @@ class Recording:
     def end_blocks(self, topic: str) -> tuple[object, object] | None:
         """The first and the last block of ``topic`` (None when it has none). A complete file
         reads only the first and the last chunk that hold the topic; a cut-off one is read whole."""
+        return self.end_blocks_of([topic])[topic]
+
+    def end_blocks_of(self, topics: Iterable[str]) -> dict[str, tuple[object, object] | None]:
+        """:meth:`end_blocks` of each of ``topics``, every chunk read at most once (topics recorded
+        side by side share their first and last chunk)."""
+        topics = list(topics)
         summary = self._index()
         if summary is None:
-            found = [block for _, _, block in self.iter_messages([topic])]
-            return (found[0], found[-1]) if found else None
-        ids = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
-        chunks = sorted((c for c in summary.chunk_indexes if not c.message_index_offsets
-                         or not ids.isdisjoint(c.message_index_offsets)), key=lambda c: c.chunk_start_offset)
+            found: dict[str, list] = {t: [] for t in topics}
+            for topic, _, block in self.iter_messages(topics):
+                found[topic].append(block)
+            return {t: (b[0], b[-1]) if b else None for t, b in found.items()}
         channels = _Channels(self.path)
         channels.schemas.update(summary.schemas)
         for channel in summary.channels.values():
             channels.add(channel)
-        ends: list[object] = []
+        data: dict[int, bytes] = {}  # decompressed chunks, by their offset
+        ends: dict[str, tuple[object, object] | None] = {}
         with open(self.path, "rb") as f:
-            for index in (chunks[:1] + chunks[-1:]) if len(chunks) > 1 else chunks:
-                try:
-                    records = _chunk_records(f, index, ids)
-                except _DAMAGE as exc:
-                    raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: {exc}; "
-                                         "see `crankpress info`") from exc
-                decoded = [d for r in records if isinstance(r, Message)
-                           and (d := channels.decode(r, {topic})) is not None]
-                ends += [decoded[0][2], decoded[-1][2]] if decoded else []
-        return (ends[0], ends[-1]) if ends else None
+            for topic in topics:
+                ids = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
+                chunks = sorted((c for c in summary.chunk_indexes if not c.message_index_offsets
+                                 or not ids.isdisjoint(c.message_index_offsets)), key=lambda c: c.chunk_start_offset)
+                found = []
+                for index in (chunks[:1] + chunks[-1:]) if len(chunks) > 1 else chunks:
+                    try:
+                        if index.message_index_offsets and index.chunk_start_offset not in data:
+                            data[index.chunk_start_offset] = _chunk_data(f, index)
+                        records = _chunk_records(f, index, ids, data.get(index.chunk_start_offset))
+                    except _DAMAGE as exc:
+                        raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: "
+                                             f"{exc}; see `crankpress info`") from exc
+                    messages = [r for r in records if isinstance(r, Message) and r.channel_id in ids]
+                    decoded = [channels.decode(r, {topic}) for r in messages[:1] + messages[1:][-1:]]
+                    found += [d[2] for d in decoded if d is not None]
+                ends[topic] = (found[0], found[-1]) if found else None
+        return ends
 
     def attachments(self) -> dict[str, tuple[str, bytes]]:
         """Attachment name -> (media type, bytes)."""
@@ -205,10 +238,7 @@ class Recording:
 
     def topics(self) -> list[TopicInfo]:
         """Topics with their message type and count (from the summary when complete)."""
-        summary = None
-        if self.complete:
-            with open(self.path, "rb") as f:
-                summary = make_reader(f).get_summary()
+        summary = self._read_summary() if self.complete else None
         if summary is not None:
             counts = summary.statistics.channel_message_counts if summary.statistics else {}
             return sorted(
@@ -231,8 +261,7 @@ class Recording:
     def time_range_ns(self) -> tuple[int, int]:
         """First and last message log time, ns."""
         if self.complete:
-            with open(self.path, "rb") as f:
-                summary = make_reader(f).get_summary()
+            summary = self._read_summary()
             stats = summary.statistics if summary is not None else None
             if stats is not None:
                 return stats.message_start_time, stats.message_end_time
@@ -243,16 +272,25 @@ class Recording:
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
 
 
-def _chunk_records(f: BinaryIO, index: ChunkIndex, ids: set[int]) -> list[McapRecord]:
-    """The records of one chunk (its CRC checked) that a read of channels ``ids`` needs: through
-    the chunk's message indexes only their messages, in file order; without indexes, all."""
+def _chunk_data(f: BinaryIO, index: ChunkIndex) -> bytes:
+    """The decompressed data of one chunk of ``f`` (its CRC checked)."""
     f.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and the length
     chunk = Chunk.read(ReadDataStream(f))
-    wanted = [cid for cid in index.message_index_offsets if cid in ids]
-    if not index.message_index_offsets:
-        return breakup_chunk(chunk, validate_crc=True)
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
-    data = stream.read(size)
+    return stream.read(size)
+
+
+def _chunk_records(f: BinaryIO, index: ChunkIndex, ids: set[int],
+                   chunk_data: bytes | None = None) -> list[McapRecord]:
+    """The records of one chunk (its CRC checked) that a read of channels ``ids`` needs: through
+    the chunk's message indexes only their messages, in file order; without indexes, all.
+    ``chunk_data``: its data, when :func:`_chunk_data` has read it already."""
+    if not index.message_index_offsets:
+        f.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and the length
+        return breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+    wanted = [cid for cid in index.message_index_offsets if cid in ids]
+    data = chunk_data if chunk_data is not None else _chunk_data(f, index)
+    size = len(data)
     offsets: list[int] = []
     for cid in wanted:
         f.seek(index.message_index_offsets[cid])
@@ -338,7 +376,7 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
         metadata: dict[str, Any] = {}
         root: dict[str, str] | None = None
         profile = ""
-        reader = StreamReader(f)
+        reader = StreamReader(f, emit_chunks=True)  # the head ends at the first chunk: not decompressed
         try:
             for record in reader.records:
                 if isinstance(record, Header):
@@ -359,7 +397,7 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
                         except ValueError as exc:
                             raise RecordingError(f"{path}: metadata record {record.name!r}: its 'json' entry "
                                                  f"is not JSON ({exc})") from None
-                elif isinstance(record, (Message, Channel, Footer)):
+                elif isinstance(record, (Chunk, Message, Channel, Footer)):
                     break
         except RecordingError:
             raise
@@ -406,15 +444,19 @@ def open_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
             f"{path}: the recording was cut off before it was finished (no summary at the "
             f"end); run `crankpress recover {path} -o FIXED.mcap` to rewrite it whole"
         )
+    summary = None
     if complete:
-        metadata.update(_final_sections(path, metadata))
-    return Recording(path, metadata, root, complete)
+        final, summary = _final_sections(path, metadata)
+        metadata.update(final)
+    return Recording(path, metadata, root, complete, summary=summary)
 
 
-def _final_sections(path: Path, known: dict[str, Any]) -> dict[str, Any]:
+def _final_sections(path: Path, known: dict[str, Any]) -> tuple[dict[str, Any], Summary | None]:
     """Sections written at the end of a recording (``Recorder.add_final_metadata``), found
-    through the summary's metadata index; those of the head (``known``) are not read again."""
+    through the summary's metadata index; those of the head (``known``) are not read again.
+    Also returns the summary."""
     found = {}
+    summary = None
     try:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
@@ -431,4 +473,4 @@ def _final_sections(path: Path, known: dict[str, Any]) -> dict[str, Any]:
     except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
         raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc}); recover the file with "
                              f"`crankpress recover {path} -o FIXED.mcap`") from exc
-    return found
+    return found, summary
