@@ -46,6 +46,8 @@ from .recorder import ROOT_METADATA, SECTION_PREFIX
 from .schema import PACKAGE
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: A :class:`Recording` keeps the last chunk it decompressed when it is at most this large, bytes.
+KEPT_CHUNK_BYTES = 8 * 1024 * 1024
 
 #: What the mcap reader raises on a damaged file (bad lengths, CRCs, zstd frames, cut-off records).
 _DAMAGE = (McapError, EOFError, ValueError, OSError, OverflowError, struct.error, ZstdError)
@@ -84,6 +86,7 @@ class Recording:
         self.complete = complete
         self._summary: Summary | Literal[False] | None = None  # read on first use; False: none usable
         self._file_summary: Summary | BaseException | None = summary  # the footer's summary, read once
+        self._last_chunk: tuple[int, bytes] | None = None  # (offset, decompressed data) of the last chunk read
 
     # -- records --------------------------------------------------------------
     def _records(self) -> Iterator[McapRecord]:
@@ -164,7 +167,7 @@ class Recording:
                 if index.message_index_offsets and ids.isdisjoint(index.message_index_offsets):
                     continue  # the chunk holds none of the topics
                 try:
-                    records = _chunk_records(f, index, ids)
+                    records = _chunk_records(f, index, ids, self._chunk_data(f, index))
                 except _DAMAGE as exc:
                     raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: {exc}; "
                                          "see `crankpress info`") from exc
@@ -201,7 +204,7 @@ class Recording:
         channels.schemas.update(summary.schemas)
         for channel in summary.channels.values():
             channels.add(channel)
-        data: dict[int, bytes] = {}  # decompressed chunks, by their offset
+        data: dict[int, bytes | None] = {}  # decompressed chunks, by their offset
         ends: dict[str, tuple[object, object] | None] = {}
         with open(self.path, "rb") as f:
             for topic in topics:
@@ -211,9 +214,9 @@ class Recording:
                 found = []
                 for index in (chunks[:1] + chunks[-1:]) if len(chunks) > 1 else chunks:
                     try:
-                        if index.message_index_offsets and index.chunk_start_offset not in data:
-                            data[index.chunk_start_offset] = _chunk_data(f, index)
-                        records = _chunk_records(f, index, ids, data.get(index.chunk_start_offset))
+                        if index.chunk_start_offset not in data:
+                            data[index.chunk_start_offset] = self._chunk_data(f, index)
+                        records = _chunk_records(f, index, ids, data[index.chunk_start_offset])
                     except _DAMAGE as exc:
                         raise RecordingError(f"{self.path}: damaged chunk at byte {index.chunk_start_offset}: "
                                              f"{exc}; see `crankpress info`") from exc
@@ -267,6 +270,18 @@ class Recording:
                 return stats.message_start_time, stats.message_end_time
         times = [t for _, t, _ in self.iter_messages()]
         return (min(times), max(times)) if times else (0, 0)
+
+    def _chunk_data(self, f: BinaryIO, index: ChunkIndex) -> bytes | None:
+        """:func:`_chunk_data` of an indexed chunk (None for one without message indexes), the last
+        one of at most :data:`KEPT_CHUNK_BYTES` kept: the info of a recording, its duration and then
+        its read each open its first chunk (a short recording's only one)."""
+        if not index.message_index_offsets:
+            return None
+        if self._last_chunk is not None and self._last_chunk[0] == index.chunk_start_offset:
+            return self._last_chunk[1]
+        data = _chunk_data(f, index)
+        self._last_chunk = (index.chunk_start_offset, data) if len(data) <= KEPT_CHUNK_BYTES else None
+        return data
 
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
