@@ -32,13 +32,12 @@ show a heat release (a fired cycle) or a peak far from TDC, or when the fit fail
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from ..conventions import CYCLE_DEG
 from ..engine import EngineGeometry
@@ -200,9 +199,8 @@ class _Fit:
         j = int(np.argmin(rss))
         if j in (0, grid.size - 1):
             return None
-        res = minimize_scalar(lambda d: self.solve(d)[2], bounds=(grid[j - 1], grid[j + 1]), method="bounded",
-                              options={"xatol": 1e-3})
-        return float(res.x)
+        _, d = bounded_minimum(lambda d: self.solve(d)[2], grid[j - 1], grid[j + 1], xatol=1e-3)
+        return float(d)
 
 
 def _heat_fraction(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, gamma: float = 1.33) -> float:
@@ -348,16 +346,87 @@ def _polytropic_fit(v_m3: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
     linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset)."""
     lv = np.log(v_m3 / v_m3.max())
     pc = p_bar - p_bar.mean()
+    size = lv.size
 
     def rss(n: float) -> float:  # the two-parameter least squares in closed form (centred)
         x = np.exp(-n * lv)
-        xc = x - x.mean()
+        xc = x - np.add.reduce(x) / size  # x.mean(), bit for bit, without its per-call overhead
         sxx = float(xc @ xc)
         r = pc - (float(xc @ pc) / sxx) * xc if sxx > 0 else pc
         return float(r @ r)
 
-    opt = minimize_scalar(rss, bounds=POLYTROPIC_N_BOUNDS, method="bounded", options={"xatol": 1e-4})
-    return float(opt.fun), float(opt.x)
+    fun, n = bounded_minimum(rss, *POLYTROPIC_N_BOUNDS, xatol=1e-4)
+    return float(fun), float(n)
+
+
+def bounded_minimum(func: Callable[[float], float], lo: float, hi: float, *, xatol: float = 1e-5,
+                    max_calls: int = 500) -> tuple[float, float]:
+    """``(func(x), x)`` at the minimum of ``func`` on ``lo .. hi`` by Brent's bounded method: the
+    algorithm of ``scipy.optimize.minimize_scalar(method="bounded")`` (scipy's ``fminbound``, BSD
+    licence) step for step, so its result is scipy's to the bit, without scipy's per-call overhead
+    (which is most of the time of a small ``func``: the TDC check of every ``process`` does thousands)."""
+    sqrt_eps = math.sqrt(2.2e-16)
+    golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = lo, hi
+    fulc = a + golden_mean * (b - a)
+    nfc, xf = fulc, fulc
+    rat = e = 0.0
+    fx = func(xf)
+    num = 1
+    ffulc = fnfc = fx
+    xm = 0.5 * (a + b)
+    tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    while abs(xf - xm) > (tol2 - 0.5 * (b - a)):
+        golden = True
+        if abs(e) > tol1:  # a parabolic step, when acceptable
+            golden = False
+            r = (xf - nfc) * (fx - ffulc)
+            q = (xf - fulc) * (fx - fnfc)
+            p = (xf - fulc) * q - (xf - nfc) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p = -p
+            q = abs(q)
+            r = e
+            e = rat
+            if abs(p) < abs(0.5 * q * r) and p > q * (a - xf) and p < q * (b - xf):
+                rat = (p + 0.0) / q
+                x = xf + rat
+                if (x - a) < tol2 or (b - x) < tol2:
+                    rat = tol1 * (-1.0 if xm - xf < 0 else 1.0)
+            else:
+                golden = True
+        if golden:
+            e = (a - xf) if xf >= xm else (b - xf)
+            rat = golden_mean * e
+        x = xf + (-1.0 if rat < 0 else 1.0) * max(abs(rat), tol1)
+        fu = func(x)
+        num += 1
+        if fu <= fx:
+            if x >= xf:
+                a = xf
+            else:
+                b = xf
+            fulc, ffulc = nfc, fnfc
+            nfc, fnfc = xf, fx
+            xf, fx = x, fu
+        else:
+            if x < xf:
+                a = x
+            else:
+                b = x
+            if fu <= fnfc or nfc == xf:
+                fulc, ffulc = nfc, fnfc
+                nfc, fnfc = x, fu
+            elif fu <= ffulc or fulc == xf or fulc == nfc:
+                fulc, ffulc = x, fu
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if num >= max_calls:
+            break
+    return fx, xf
 
 
 def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
@@ -687,6 +756,20 @@ def _drop_outliers(per: dict[int, list[float]], cycle_of: dict[int, list[int]],
         per[cyl] = keep
 
 
+def _binned_median(bin_of: np.ndarray, values: np.ndarray, n_bins: int) -> np.ndarray:
+    """The median of the finite ``values`` of each bin ``0 .. n_bins - 1`` (``bin_of``), NaN for an empty
+    bin: ``np.median`` of each bin's values bit for bit (the middle one, or the mean of the middle two)."""
+    order = np.lexsort((values, bin_of))  # by bin, then by value
+    ks, ps = bin_of[order], values[order]
+    bounds = np.searchsorted(ks, np.arange(n_bins + 1))
+    count = np.diff(bounds)
+    full = count > 0
+    lo, hi = bounds[:-1][full] + (count[full] - 1) // 2, bounds[:-1][full] + count[full] // 2
+    out = np.full(n_bins, np.nan)
+    out[full] = (ps[lo] + ps[hi]) / 2.0
+    return out
+
+
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                             cylinders: Sequence[int] | None = None,
                             steps_deg: tuple = (0.5, 0.1, 0.02)) -> FiredTdcResult:
@@ -723,13 +806,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
         ok = np.isfinite(p_bar[:, col])
         if not ok.any():
             continue
-        folded = np.full(per_cycle, np.nan)
-        order = np.argsort(k[ok], kind="stable")
-        ks, ps = k[ok][order], p_bar[ok, col][order]
-        bounds = np.searchsorted(ks, np.arange(per_cycle + 1))
-        for j in range(per_cycle):
-            if bounds[j + 1] > bounds[j]:
-                folded[j] = np.median(ps[bounds[j]:bounds[j + 1]])
+        folded = _binned_median(k[ok], p_bar[ok, col], per_cycle)
         if not np.isfinite(folded).any():
             continue
         x_pk = float(np.nanargmax(folded)) * step_deg  # peak after the nominal TDC, deg (0..720)
