@@ -86,9 +86,9 @@ def expand_inputs(patterns: list[str], out: Path) -> list[Path]:
             matches = [Path(m) for m in sorted(glob.glob(pattern, recursive=True)) if Path(m).is_file()]
             matches = [m for m in matches if not m.resolve().is_relative_to(out_dir)]
             if not matches:
-                raise ValueError(f"{pattern}: no recording matches the pattern (outside --out {out}); check the "
-                                 "pattern (** matches folders at any depth; quote it so that the shell does not "
-                                 "expand it)")
+                raise ValueError(f"{pattern}: no recording matches the pattern outside --out {out} (** matches "
+                                 "folders at any depth); check the pattern, and quote it so that the shell does not "
+                                 "expand it")
             found.extend(matches)
             continue
         path = Path(pattern)
@@ -143,8 +143,10 @@ def run_batch_cmd(args: argparse.Namespace) -> int:
     predict, model_names = None, []
     if args.model is not None:
         from ..model.predict import write_predictions
+        from ..model.workflow import load_bundle
         from .model import model_files
 
+        load_bundle(args.model)  # a damaged model: one error now, not a failure of every recording
         predict, model_names = write_predictions, model_files(args.model)
     summary = run_batch(inputs, out, encoder=args.encoder, tooth_calibration=args.tooth_calibration,
                         engine=args.engine, engine_override=args.engine_override, model=args.model,

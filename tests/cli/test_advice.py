@@ -26,7 +26,7 @@ OPTION = re.compile(r"(?<![\w-])(--[a-z][a-z0-9-]*)")
 _sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
 COMMANDS = dict(_sub.choices)
 WRITERS = ("record", "import", "recover", "sim-config", "engine-config", "calibrate", "process", "tdc", "train",
-           "predict", "view", "study", "plot")
+           "predict", "view", "study", "plot", "export")
 CHECKED_ENGINE = ("process", "tdc", "train", "evaluate", "predict")
 VIEWERS = ("record", "process", "train", "predict", "view", "demo")
 #: (file, advised option) -> the commands that can print it ("crankpress": the top-level parser).
@@ -41,10 +41,13 @@ PRINTED_BY = {
     ("acquire/nidaqmx_source.py", "--daq-config"): ("record",),
     ("acquire/sim/teeth_source.py", "--can"): ("record",),
     ("core/cli/__init__.py", "--debug"): ("crankpress",),
+    ("core/cli/batch.py", "--model"): ("batch",),
     ("core/cli/can_results.py", "--process"): ("record",),
     ("core/cli/can_results.py", "--results-can"): ("record",),
     ("core/cli/engine.py", "--engine"): CHECKED_ENGINE,
-    ("core/cli/engine.py", "--engine-override"): CHECKED_ENGINE,
+    ("core/cli/export.py", "--format"): ("export",),
+    ("core/cli/export.py", "--prediction"): ("export",),
+    ("core/cli/export.py", "--what"): ("export",),
     ("core/cli/model.py", "--default"): ("train",),
     ("core/cli/model.py", "--hidden"): ("train",),
     ("core/cli/model.py", "--schedule"): ("train",),
@@ -60,6 +63,8 @@ PRINTED_BY = {
     ("core/recording/output.py", "--overwrite"): WRITERS,
     ("model/predict.py", "--max-band-pct"): ("predict",),
     ("process/calibration.py", "--encoder"): ("process",),
+    ("process/offline.py", "--engine-override"): (*CHECKED_ENGINE, "batch"),
+    ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
     ("process/tdc.py", "--fired"): ("tdc",),
     ("viz/stream.py", "--viewer"): VIEWERS,
