@@ -196,10 +196,10 @@ class Recording:
         topics = list(topics)
         summary = self._index()
         if summary is None:
-            found: dict[str, list] = {t: [] for t in topics}
+            every: dict[str, list] = {t: [] for t in topics}
             for topic, _, block in self.iter_messages(topics):
-                found[topic].append(block)
-            return {t: (b[0], b[-1]) if b else None for t, b in found.items()}
+                every[topic].append(block)
+            return {t: (b[0], b[-1]) if b else None for t, b in every.items()}
         channels = _Channels(self.path)
         channels.schemas.update(summary.schemas)
         for channel in summary.channels.values():
@@ -211,7 +211,7 @@ class Recording:
                 ids = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
                 chunks = sorted((c for c in summary.chunk_indexes if not c.message_index_offsets
                                  or not ids.isdisjoint(c.message_index_offsets)), key=lambda c: c.chunk_start_offset)
-                found = []
+                found: list[object] = []
                 for index in (chunks[:1] + chunks[-1:]) if len(chunks) > 1 else chunks:
                     try:
                         if index.chunk_start_offset not in data:
