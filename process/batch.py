@@ -38,19 +38,18 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
+from ..recording.output import PREDICTED_TAG, PROCESSED_TAG
+
 __all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task", "manifest_of", "made_from",
            "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
            "DERIVED_DIR",
-           "PROCESSED_TAG", "PREDICTED_TAG", "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
+           "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
            "ALLOWED_FAILURES", "check_shared_inputs"]
 
 #: The manifests' folder under ``out`` (one JSON file a recording, written last).
 MANIFEST_DIR = ".crankpress-batch"
 #: The derived recordings' folder under ``out`` (the inputs' folders below it).
 DERIVED_DIR = "derived"
-#: The names' tags: ``run.mcap`` -> ``run_processed.mcap`` (as ``crankpress process``), ``run_pred.mcap``
-#: (as ``crankpress predict``).
-PROCESSED_TAG, PREDICTED_TAG = "_processed", "_pred"
 #: Memory a worker of a LocalCluster may use at most, bytes (or its share of the machine's memory
 #: when that is less): a task streams its recording through the chain in ~4 s runs and holds one
 #: recording's per-cycle figures (and, with a model, its cycles' angle-domain arrays): tens of MB.

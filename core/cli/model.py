@@ -8,6 +8,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
+from ..recording.output import PREDICTED_TAG
 from .engine import add_engine_option, engine_override, resolve_for
 from .options import (
     NON_NEGATIVE_INT,
@@ -597,7 +598,6 @@ def run_model_info(args: argparse.Namespace) -> int:
     return 0
 
 
-PREDICT_SUFFIX = "_pred"
 
 
 def add_predict(sub: argparse._SubParsersAction) -> None:
@@ -609,7 +609,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
             "MCAP with the reconstructed merged pressure (/model/merged) and its per-cycle metrics "
             "(/model/cycles: Pmax, angle of Pmax, net IMEP and MFB50 per cylinder), beside the measured ones. With one "
             "recording -o is the output file; with several -o is a folder "
-            f"that receives STEM{PREDICT_SUFFIX}.mcap for each STEM.mcap; without -o each STEM{PREDICT_SUFFIX}.mcap "
+            f"that receives STEM{PREDICTED_TAG}.mcap for each STEM.mcap; without -o each STEM{PREDICTED_TAG}.mcap "
             "is written beside its STEM.mcap. A cycle outside the model's "
             "trained speed (or load) range is flagged by a Marker on /events (kind outside_validity) "
             "and a warning on stderr."
@@ -624,7 +624,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     from ..recording.output import OutputKind
 
     add_write_options(p, "output MCAP (one recording) or folder (several; created if missing); "
-                         f"{beside_input(OutputKind.RECORDING, PREDICT_SUFFIX, 'x_processed.mcap')}")
+                         f"{beside_input(OutputKind.RECORDING, PREDICTED_TAG, 'x_processed.mcap')}")
     add_engine_option(p, "the processed recording's engine")
     from .model_defaults import MAX_BAND_PCT
 
@@ -688,13 +688,13 @@ def model_files(path: Path) -> list[Path]:
 
 def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
     """Output path of every input: ``output`` itself for one recording (unless it is a folder),
-    else ``output / (stem + PREDICT_SUFFIX + ".mcap")``; without ``output`` that name beside each
+    else ``output / (stem + PREDICTED_TAG + ".mcap")``; without ``output`` that name beside each
     input (:func:`~crankpress.recording.output.default_output`); two outputs of one name are refused."""
     from ..recording.output import OutputKind, default_output
 
     files = list(files)
     if output is None:
-        outs = [default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX) for f in files]
+        outs = [default_output(f, OutputKind.RECORDING, PREDICTED_TAG) for f in files]
         if len(set(outs)) != len(outs):
             raise ValueError(f"{', '.join(map(str, files))}: two recordings would be predicted into one file; "
                              "give -o FOLDER")
@@ -703,7 +703,7 @@ def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
         return [output]
     if output.exists() and not output.is_dir():
         raise ValueError(f"-o {output}: a file; with {len(files)} recordings -o must be a folder; give a folder name")
-    outs = [output / default_output(f, OutputKind.RECORDING, PREDICT_SUFFIX).name for f in files]
+    outs = [output / default_output(f, OutputKind.RECORDING, PREDICTED_TAG).name for f in files]
     if len(set(outs)) != len(outs):
         raise ValueError(f"-o {output}: two recordings share a file name ({', '.join(map(str, files))}); predict "
                          "them into different folders")

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..recording.output import PROCESSED_TAG
 from .options import (
     FRACTION,
     add_command,
@@ -19,9 +20,9 @@ from .options import (
     output_or_default,
 )
 
-#: The default names' tags: ``x.mcap`` -> ``x_processed.mcap`` (process, record --process), and
-#: ``coastdown.mcap`` -> ``coastdown_encoder.json`` (calibrate; ``_teeth.json`` for a tooth wheel).
-PROCESSED_TAG, ENCODER_TAG, TEETH_TAG = "_processed", "_encoder", "_teeth"
+#: The calibration's default names' tags: ``coastdown.mcap`` -> ``coastdown_encoder.json`` (calibrate;
+#: ``_teeth.json`` for a tooth wheel).
+ENCODER_TAG, TEETH_TAG = "_encoder", "_teeth"
 
 
 def add_calibrate(sub: argparse._SubParsersAction) -> None:

@@ -267,8 +267,7 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
 def processed_path(out: Path) -> Path:
     """The derived recording ``record --process`` writes beside ``out``: ``<stem>_processed.mcap``,
     the name ``crankpress process`` gives it by default."""
-    from ..recording.output import OutputKind, default_output
-    from .process import PROCESSED_TAG
+    from ..recording.output import PROCESSED_TAG, OutputKind, default_output
 
     return default_output(out, OutputKind.RECORDING, PROCESSED_TAG)
 

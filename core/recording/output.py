@@ -107,6 +107,11 @@ class OutputKind(enum.Enum):
         return format(self.words, spec)
 
 
+#: The tags of the derived recordings' default names (:func:`default_output`): ``run.mcap`` ->
+#: ``run_processed.mcap`` (``crankpress process``, ``batch``); ``predict`` of that: ``run_processed_pred.mcap``
+#: (``batch --model``: ``run_pred.mcap``).
+PROCESSED_TAG, PREDICTED_TAG = "_processed", "_pred"
+
 #: A temporary file's name (:func:`temp_name`): ``[.]NAME.<8 hex digits>.partial``.
 _PARTIAL_NAME = re.compile(r"^\.?(?P<name>.+)\.[0-9a-f]{8}\.partial$")
 
