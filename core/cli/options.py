@@ -130,15 +130,28 @@ def add_write_options(parser: argparse.ArgumentParser, output_help: str | None =
         add_quiet(parser)
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """A command's --help: the description's and epilog's lines of prose wrapped to the terminal,
+    the lines that start with a space (examples, layouts) and empty lines kept as written."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        import textwrap
+
+        return "\n".join(indent + line if not line or line[0] == " " else
+                         textwrap.fill(line, width, initial_indent=indent, subsequent_indent=indent,
+                                       break_on_hyphens=False, break_long_words=False)
+                         for line in text.splitlines())
+
+
 def add_command(sub: argparse._SubParsersAction, name: str, run: Callable[[argparse.Namespace], Any], *, help: str,
                 description: str, epilog: str) -> argparse.ArgumentParser:
     """Register subcommand ``name`` on ``sub`` and return its parser.
 
     ``help`` is its line in ``crankpress --help``; ``description`` and ``epilog`` (the
-    examples, kept as written) make its own ``--help``; ``run(args)`` does the job.
+    examples, kept as written; prose wrapped: :class:`HelpFormatter`) make its own ``--help``;
+    ``run(args)`` does the job.
     """
-    p = sub.add_parser(name, help=help, description=description, epilog=epilog,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(name, help=help, description=description, epilog=epilog, formatter_class=HelpFormatter)
     p.set_defaults(func=run)
     return p
 
