@@ -27,15 +27,14 @@ from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, TOO
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
 from ..wording import factor, seconds
-from .calibration import EncoderCalibration
-from .cam import cam_from_metadata
-from .coalesce import coalesce
-from .derived import pressure_provenance, write_derived
-from .pipeline import PipelineConfig, run
-from .tooth_calibration import ToothCalibration
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
+    from .calibration import EncoderCalibration
+    from .pipeline import PipelineConfig
+    from .tooth_calibration import ToothCalibration
+# the chain (scipy, numba) is imported by the functions that run it: `crankpress info` uses this
+# module's descriptions and speeds only
 
 RAW_TOPICS = [*ENCODER_TOPICS, ADC_TOPIC]
 #: What to change when a tooth wheel's revolutions are excluded, by what the recording is
@@ -146,6 +145,8 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     teeth = list(info.tooth_topics)
     if len(teeth) > 1:
         raise ValueError(f"{info.name}: several tooth wheels ({', '.join(teeth)}); one at a time is supported")
+    from .cam import cam_from_metadata
+
     cam = cam_from_metadata(info.metadata)
     teeth += [f"/raw/encoder/{cam.channel}"] if cam is not None else []
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
@@ -228,6 +229,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
         first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
         the file): a warning in the summary when they disagree.
     """
+    from .coalesce import coalesce
+    from .derived import pressure_provenance, write_derived
+    from .pipeline import PipelineConfig, run
+
     src, dst = Path(src), Path(dst)
     check_output(dst, inputs=(src,), overwrite=overwrite, what=OutputKind.RECORDING)
     rec = open_recording(src)
@@ -411,11 +416,13 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
     if info.chain == "angle":  # an angle-domain export: the angle is the file's column, no calibration
         cal = None
     elif info.chain == "teeth":
+        from .tooth_calibration import ToothCalibration
+
         cal = ToothCalibration.load(tooth_path) if tooth_path is not None else None
         if cal is None:
             note("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart", say)
     else:
-        from .calibration import check_against_recording, encoder_ppr
+        from .calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
         enc = EncoderCalibration.load(enc_path, ppr=encoder_ppr(info.metadata)) if enc_path is not None else None
         if enc is None:

@@ -87,3 +87,14 @@ def test_a_job_without_a_viewer_does_not_import_rerun():
     modules = modules_after("import argparse\nfrom crankpress.cli.viewer import open_job_viewer\n"
                             "assert open_job_viewer(argparse.Namespace(viewer=['none']), 'x') is None")
     assert heavy_in(modules, ("rerun",)) == []
+
+
+def test_info_of_a_recording_imports_no_processing_chain():
+    """``crankpress info`` reads a recording and describes it: the chain's scipy and numba stay out
+    (process/offline.py imports them in the functions that run the chain)."""
+    from pathlib import Path
+
+    golden = Path(__file__).resolve().parents[2] / "recordings" / "golden" / "sim_v1.mcap"
+    modules = modules_after(help_of(["info", str(golden)], "sim_v1.mcap"))
+    assert "crankpress.process.offline" in modules  # the case ran through the descriptions
+    assert heavy_in(modules, ("scipy", "numba", "crankpress.process.pipeline")) == []
