@@ -5,8 +5,8 @@ steps 1-6), not from crankpress's kernels. It takes the raw blocks of a recordin
 arrays (read with crankpress's reader; that read is timed apart, as "reading") and does, on
 whole arrays:
 
-* counter timestamps -> edge times: the 32-bit wrap undone by differences modulo 2^32, ticks
-  since the start trigger;
+* counter timestamps (edge-timestamp counters only) -> edge times: the 32-bit wrap undone by
+  differences modulo 2^32, ticks since the start trigger;
 * every 360-ppr edge its revolution (only the edge count of a revolution is checked) and mark
   index; its crank angle ``360 r + mark_deg[k]`` from the coast-down calibration table (nominal
   degrees without one) plus the index edge's angle after the firing TDC of cylinder 1 (the TDC
@@ -76,7 +76,7 @@ from crankpress.process import pipeline as P
 from crankpress.process.calibration import EncoderCalibration, calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
 from crankpress.process.offline import COALESCE_S
-from crankpress.recording.blocks import AnalogBlock, CounterBlock, CycleMetrics, Kinematics
+from crankpress.recording.blocks import AnalogBlock, CounterBlock, CounterKind, CycleMetrics, Kinematics
 from crankpress.recording.info import read_info
 from crankpress.recording.reader import open_recording
 
@@ -99,6 +99,8 @@ def read_arrays(path) -> dict:
             if len(adc) == 1:
                 first_sample = b.first_sample
         elif isinstance(b, CounterBlock):
+            if b.kind != CounterKind.EDGE_TIMESTAMP:
+                raise ValueError(f"the peer reads edge-timestamp counters, not {b.kind.name} ({b.channel})")
             (rev if b.channel == "rev" else deg).append(b.ticks)
             timebase_hz, bits = b.timebase_hz, b.bits
     return {"rev": np.concatenate(rev), "deg": np.concatenate(deg), "codes": np.concatenate(adc),
