@@ -138,8 +138,10 @@ def open_derived(path: str | Path, config: PipelineConfig, *, source_metadata: d
 
 
 def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConfig, *, source: str | Path,
-                  source_metadata: dict, overwrite: bool = False, provenance: dict | None = None) -> None:
-    """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source``.
+                  source_metadata: dict, overwrite: bool = False, provenance: dict | None = None,
+                  source_sha256: str | None = None) -> None:
+    """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source`` (its SHA-256
+    ``source_sha256``, when the caller has it already; else read here).
 
     The file appears only when complete: it is written to an exclusive temporary file
     and renamed (:mod:`crankpress.recording.output`); an error (or Ctrl-C) while
@@ -154,7 +156,8 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
     """
     source_path, dst_path = Path(source), Path(dst)
     with open_derived(dst_path, config, source_metadata=source_metadata, source_name=source_path.name,
-                      source_sha256=sha256_of(source_path), overwrite=overwrite, inputs=(source_path,),
+                      source_sha256=source_sha256 if source_sha256 is not None else sha256_of(source_path),
+                      overwrite=overwrite, inputs=(source_path,),
                       provenance=provenance) as out:
         for d in blocks:
             out.write(d)

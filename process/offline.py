@@ -186,7 +186,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
                       engine: EngineDescription | None = None, engine_note: str | None = None,
                       info: RecordingInfo | None = None, check_tdc_offset: bool = False,
-                      **pipeline_options: Any) -> ProcessSummary:
+                      source_sha256: str | None = None, **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -224,6 +224,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
         default: ``--engine NAME``, or the recording's note).
     info : RecordingInfo, optional
         ``src``'s, when the caller has read it already.
+    source_sha256 : str, optional
+        ``src``'s SHA-256 (the derived file's provenance), when the caller has it already.
     check_tdc_offset : bool
         Compare the TDC offset processed with (a stated one) with the fired-cycle estimate of the
         first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
@@ -261,7 +263,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
                       config, source=src,
-                      source_metadata=source_metadata, overwrite=overwrite,
+                      source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})})
     finally:
         bar.close()
@@ -497,7 +499,8 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                  engine_override: bool = False, step_deg: float = 1.0, pegging_method: str = "auto",
                  overwrite: bool = False, progress: bool = False, only_its_calibration: bool = False,
                  listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
-                 say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessSummary:
+                 say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
+                 source_sha256: str | None = None) -> ProcessSummary:
     """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
     does: :func:`plan_processing` (the calibration, the engine, the TDC offset; pass ``plan`` when
     made already), then :func:`process_recording` with the stated offset checked against the fired
@@ -518,7 +521,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
                                 check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
-                                **plan.tdc_options)
+                                source_sha256=source_sha256, **plan.tdc_options)
     summary.tdc_note = plan.tdc_note
     return summary
 
