@@ -137,9 +137,9 @@ def test_killed_batch_resumes_with_only_the_rest(campaign, capsys):
     manifests = out / MANIFEST_DIR
     try:
         deadline = time.monotonic() + 240
-        while len(list(manifests.glob("*.json"))) < 3:
+        while len(list(manifests.glob("*.json"))) < 2:  # 2 of 5 done: the kill lands with 3 still to do
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "3 recordings not done in 240 s"
+            assert time.monotonic() < deadline, "2 recordings not done in 240 s"
             time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
@@ -147,7 +147,7 @@ def test_killed_batch_resumes_with_only_the_rest(campaign, capsys):
     finally:
         stop_group(proc)
     done = sorted(p.stem for p in manifests.glob("*.json"))
-    assert 3 <= len(done) < len(campaign.good)
+    assert 2 <= len(done) < len(campaign.good)
     status = main(["batch", *map(str, campaign.good), "--out", str(out), "--scheduler", "local:2", "-q"])
     assert status == 0
     assert _summary_counts(capsys.readouterr().out) == (len(campaign.good) - len(done), len(done), 0)
