@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import cast
 
 import numpy as np
-import scipy.interpolate
 
 from .. import __version__
 from ..documents import loads_json
@@ -283,8 +282,10 @@ def calibrate_from_blocks(blocks: Iterable[CounterBlock], *, ppr: int = 360, min
             f"only {last_knot} revolutions above {min_speed_fraction:.0%} of the top speed; "
             "spin the coast-down disc faster or lower min_speed_fraction"
         )
+    from scipy.interpolate import make_interp_spline  # calibrating only: not on the processing's import path
+
     knots_deg = np.arange(last_knot + 1) * 360.0
-    spline = scipy.interpolate.make_interp_spline(knots_deg, t_rev[: last_knot + 1], k=SPLINE_DEGREE)
+    spline = make_interp_spline(knots_deg, t_rev[: last_knot + 1], k=SPLINE_DEGREE)
     estimates = []
     for revs in outs:
         for i in range(len(revs)):

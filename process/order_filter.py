@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.signal
 
+from .design_cache import design
 from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward, _sosfilt_forward_pair
 from .state import evolve
 
@@ -42,11 +42,20 @@ def _order_filter_sos(samples_per_rev: int, cutoff_order: float, poles: int, sto
     wn = cutoff_order / (samples_per_rev / 2.0)
     if not 0 < wn < 1:
         raise ValueError(f"cut-off order {cutoff_order} needs more than {2 * cutoff_order:g} samples per revolution")
-    return scipy.signal.cheby2(poles, stop_db, wn, output="sos")
+    return design("order_filter_sos", {"poles": poles, "stop_db": stop_db, "wn": wn},
+                  lambda: {"sos": _cheby2_sos(poles, stop_db, wn)})["sos"]
+
+
+def _cheby2_sos(poles: int, stop_db: float, wn: float) -> np.ndarray:
+    import scipy.signal  # only on a design cache miss (.design_cache)
+
+    return np.asarray(scipy.signal.cheby2(poles, stop_db, wn, output="sos"), dtype=np.float64)
 
 
 def lookahead_for(sos: np.ndarray, tol: float = 1e-9) -> int:
     """Samples after which the filter's impulse response has decayed below ``tol`` of its peak."""
+    import scipy.signal
+
     n = 256
     while True:
         impulse = np.zeros(n)
@@ -60,6 +69,8 @@ def lookahead_for(sos: np.ndarray, tol: float = 1e-9) -> int:
 
 def order_filter_offline(x: np.ndarray, samples_per_rev: int, **kwargs: Any) -> np.ndarray:
     """Whole-record zero-phase order filter (``scipy.signal.sosfiltfilt``)."""
+    import scipy.signal
+
     return scipy.signal.sosfiltfilt(order_filter_sos(samples_per_rev, **kwargs), x)
 
 
@@ -89,11 +100,19 @@ def zero_phase_init(sos: np.ndarray, lookahead: int | None = None, segment: int 
 
 @functools.lru_cache(maxsize=32)
 def _filter_constants(sos_bytes: bytes, shape: tuple, tol: float) -> tuple:
-    """(``sosfilt_zi``, :func:`lookahead_for`) of a filter, computed once per filter (read-only)."""
+    """(``sosfilt_zi``, :func:`lookahead_for`) of a filter, computed once per filter and kept in the
+    design cache (:mod:`.design_cache`, keyed by the coefficients' bits; read-only)."""
     sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(shape).copy()
-    zi_unit = np.ascontiguousarray(scipy.signal.sosfilt_zi(sos))
-    zi_unit.setflags(write=False)
-    return zi_unit, lookahead_for(sos, tol)
+    params = {"sos": [float(v).hex() for v in sos.ravel()], "shape": list(shape), "tol": tol}
+    values = design("order_filter_constants", params, lambda: _filter_constants_scipy(sos, tol))
+    return values["zi_unit"], int(values["lookahead"])
+
+
+def _filter_constants_scipy(sos: np.ndarray, tol: float) -> dict:
+    import scipy.signal  # only on a design cache miss (.design_cache)
+
+    return {"zi_unit": np.ascontiguousarray(scipy.signal.sosfilt_zi(sos), dtype=np.float64),
+            "lookahead": lookahead_for(sos, tol)}
 
 
 def zero_phase_step(state: ZeroPhaseState, x: np.ndarray) -> tuple[ZeroPhaseState, np.ndarray]:

@@ -49,11 +49,11 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-import scipy.signal
 
 from ..recording.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
+from .design_cache import design
 from .interp import _lagrange4_grid
 from .revolutions import Revolutions
 from .simd import cubic_row4
@@ -140,8 +140,15 @@ def _grid_fir(ratio: int, half_width: int, grid_cutoff: float, kaiser_beta: floa
         h[n // 2] = 1.0
         return h
     cutoff = grid_cutoff / ratio  # fraction of the fine grid's Nyquist
-    h = scipy.signal.firwin(n, cutoff, window=("kaiser", kaiser_beta))
+    h = design("grid_fir", {"taps": n, "cutoff": cutoff, "kaiser_beta": kaiser_beta},
+               lambda: {"h": _kaiser_firwin(n, cutoff, kaiser_beta)})["h"]
     return h / h.sum()
+
+
+def _kaiser_firwin(n: int, cutoff: float, kaiser_beta: float) -> np.ndarray:
+    import scipy.signal  # only on a design cache miss (.design_cache)
+
+    return np.asarray(scipy.signal.firwin(n, cutoff, window=("kaiser", kaiser_beta)), dtype=np.float64)
 
 
 @dataclass(frozen=True)

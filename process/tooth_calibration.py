@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.interpolate
 
 from ..recording.blocks import Block, ToothBlock
 from ..wheel import Wheel, WheelError
@@ -211,6 +210,8 @@ def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, m
     -------
     ToothCalibration
     """
+    from scipy.interpolate import make_interp_spline  # calibrating only: not on the processing's import path
+
     if method not in ("coast_down", "overrun"):
         raise ValueError(f"method must be 'coast_down' or 'overrun', not {method!r}")
     whole = (method == "overrun") if whole_cycles is None else bool(whole_cycles)
@@ -232,7 +233,7 @@ def learn_tooth_angles(revolutions: Iterable[Revolutions], timer_hz: float, *, m
         if last_knot < 4:
             continue
         k = SPLINE_DEGREE if last_knot > SPLINE_DEGREE else 3
-        spline = scipy.interpolate.make_interp_spline(np.arange(last_knot + 1) * 360.0,
+        spline = make_interp_spline(np.arange(last_knot + 1) * 360.0,
                                                       knots_t[: last_knot + 1], k=k)
         use = [j for j in range(idx.shape[0]) if j >= skip_first and j + 1 < last_knot]
         if whole and len(use) % 2:

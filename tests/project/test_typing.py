@@ -91,6 +91,7 @@ ANNOTATED_MODULES = [
     "crankpress.process.cycles",
     "crankpress.process.dataset",
     "crankpress.process.derived",
+    "crankpress.process.design_cache",
     "crankpress.process.edges",
     "crankpress.process.flags",
     "crankpress.process.iir",

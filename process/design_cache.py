@@ -1,0 +1,122 @@
+"""Filter designs computed by scipy once, then read back from a plain-data cache.
+
+The processing designs its filters with scipy (the order filter's Chebyshev type II
+sections and their steady state, the pressure grid's Kaiser FIR). Importing ``scipy.signal``
+costs about a second, more than processing a short recording, while the designs are a few
+dozen numbers that depend only on their parameters. :func:`design` therefore keeps each
+design in a JSON file in the user's cache folder (:func:`cache_folder`) and imports scipy
+only on a miss: the first run with new parameters computes the design with scipy and writes
+it (atomically), later runs read it back. Floats are stored as ``float.hex``, so a design read
+back is scipy's to the bit; an entry is keyed by its parameters and by the versions of
+scipy and NumPy that computed it, so an update computes it again. A cache that cannot be
+written (a read-only home) or an entry that cannot be read only costs the scipy import.
+
+Why a cache and not a NumPy port of the designs: scipy's ``cheby2``/``zpk2sos`` (complex
+pole pairing and ordering), ``sosfilt_zi`` (a LAPACK solve per section) and the Kaiser window
+(``scipy.special.i0``, which ``numpy.i0`` does not equal to the bit) would each need a port
+that follows scipy's floating-point steps exactly, for every parameter set a user can ask for,
+and again for every scipy release that changes them; the cache is scipy's own result.
+
+``crankpress warm`` runs ``process`` on a fired and on a tooth-wheel recording, which fills the
+cache with the default designs.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["design", "cache_folder", "CACHE_ENV"]
+
+#: Environment variable naming the cache folder (default: ``$XDG_CACHE_HOME/crankpress``,
+#: else ``~/.cache/crankpress``).
+CACHE_ENV = "CRANKPRESS_CACHE_DIR"
+
+#: Layout of a cache entry; a change makes every older entry a miss.
+_FORMAT = 1
+
+Values = dict[str, "np.ndarray | int"]
+
+
+def cache_folder() -> Path:
+    """Folder of the design cache: ``$CRANKPRESS_CACHE_DIR``, ``$XDG_CACHE_HOME/crankpress`` or
+    ``~/.cache/crankpress``, then ``designs`` in it."""
+    root = os.environ.get(CACHE_ENV)
+    if not root:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        root = os.path.join(xdg, "crankpress") if xdg else os.path.join(os.path.expanduser("~"), ".cache", "crankpress")
+    return Path(root) / "designs"
+
+
+@functools.cache
+def _versions() -> tuple[str, str]:
+    """(scipy, NumPy) versions that key an entry (scipy's from its metadata: not imported)."""
+    from importlib.metadata import version
+
+    return version("scipy"), np.__version__
+
+
+def design(kind: str, params: Mapping[str, object], compute: Callable[[], Values]) -> Values:
+    """The design ``kind`` for ``params`` (JSON-able): read from the cache, or ``compute()``
+    (which imports scipy) and stored.
+
+    ``compute`` returns float64 arrays and ints by name; the result has the same names, the
+    arrays read-only.
+    """
+    scipy_version, numpy_version = _versions()
+    key = {"format": _FORMAT, "kind": kind, "params": dict(params), "scipy": scipy_version, "numpy": numpy_version}
+    text = json.dumps(key, sort_keys=True)
+    path = cache_folder() / f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:20]}.json"
+    values = _read(path, key)
+    if values is None:
+        values = compute()
+        _write(path, key, values)
+    for value in values.values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return values
+
+
+def _encode(value: np.ndarray | int) -> object:
+    if isinstance(value, np.ndarray):
+        flat = np.ascontiguousarray(value, dtype=np.float64).ravel()
+        return {"shape": list(value.shape), "hex": [float(v).hex() for v in flat]}
+    return int(value)
+
+
+def _decode(value: object) -> np.ndarray | int:
+    if isinstance(value, dict):
+        flat = np.array([float.fromhex(v) for v in value["hex"]], dtype=np.float64)
+        return flat.reshape(tuple(value["shape"]))
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    raise ValueError(f"not a design value: {value!r}")
+
+
+def _read(path: Path, key: dict) -> Values | None:
+    """The entry at ``path`` if it holds ``key``; None when missing or unreadable (a miss)."""
+    try:
+        entry = json.loads(path.read_text(encoding="utf-8"))
+        if entry["key"] != key:
+            return None
+        return {name: _decode(value) for name, value in entry["values"].items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write(path: Path, key: dict, values: Values) -> None:
+    """Store an entry atomically; a folder that cannot be written leaves the cache as it was."""
+    from ..recording.output import atomic_output
+
+    text = json.dumps({"key": key, "values": {name: _encode(v) for name, v in values.items()}}, indent=1)
+    try:
+        with atomic_output(path, overwrite=True, what="a filter design cache entry") as tmp:
+            tmp.write_text(text, encoding="utf-8")
+    except (OSError, ValueError):  # not writable, or not a regular file: a miss again next time
+        pass

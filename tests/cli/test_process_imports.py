@@ -1,0 +1,71 @@
+"""``crankpress process`` with its filter designs in the design cache imports none of scipy's
+modules (process/design_cache.py): a fresh interpreter runs the command and lists ``sys.modules``.
+The first run (an empty cache) designs with scipy and fills the cache; both runs write the same bytes.
+
+numba itself imports the ``scipy`` package and ``scipy.linalg`` (its BLAS check when it loads a
+cached kernel), so the check names the scipy modules crankpress used to import.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+#: scipy modules the processing used to import (filter designs, splines, and what they pull in).
+SCIPY_DESIGN_MODULES = ("scipy.signal", "scipy.interpolate", "scipy.stats", "scipy.special", "scipy.optimize")
+
+_RUN = ("import json, runpy, sys\nsys.argv = ['crankpress', *json.loads(sys.argv[1])]\n"
+        "try:\n    runpy.run_module('crankpress', run_name='__main__')\nexcept SystemExit as exc:\n"
+        "    assert not exc.code, exc.code\n"
+        "print(json.dumps(sorted(sys.modules)))")
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """A coast-down and its encoder table, 12 fired cycles, and a 60-2 tooth wheel recording of 10 cycles."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.cli import main
+
+    d = tmp_path_factory.mktemp("no_scipy")
+    record(SimTestBed(mode="coast_down"), d / "coast.mcap", progress=False)
+    record(SimTestBed(speed_rpm=1500, load_nm=20, cycles=12, seed=4), d / "run.mcap", progress=False)
+    assert main(["calibrate", str(d / "coast.mcap"), "-o", str(d / "enc.json"), "-q"]) == 0
+    assert main(["record", "--source", "sim-teeth", "--cycles", "10", "-o", str(d / "teeth.mcap"), "-q"]) == 0
+    return d
+
+
+def process_modules(argv: list[str], cache_dir) -> set[str]:
+    """``sys.modules`` after ``crankpress ARGV`` in a fresh interpreter with the design cache ``cache_dir``."""
+    env = {**os.environ, "CRANKPRESS_CACHE_DIR": str(cache_dir)}
+    out = subprocess.run([sys.executable, "-c", _RUN, json.dumps(argv)], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+def scipy_design_modules(modules: set[str]) -> list[str]:
+    return sorted(m for m in SCIPY_DESIGN_MODULES if any(k == m or k.startswith(m + ".") for k in modules))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["encoder", "teeth"])
+def test_process_with_its_designs_cached_imports_no_scipy_module(recordings, tmp_path, case):
+    d = recordings
+    if case == "encoder":
+        argv = ["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"), "-q", "--overwrite"]
+    else:
+        argv = ["process", str(d / "teeth.mcap"), "-q", "--overwrite"]
+    cache = tmp_path / "cache"
+    first = process_modules([*argv, "-o", str(tmp_path / "first.mcap")], cache)
+    assert "scipy.signal" in first  # an empty cache: designed by scipy ...
+    assert sorted(p.name.split("-")[0] for p in (cache / "designs").iterdir()) == [
+        "grid_fir", "order_filter_constants", "order_filter_sos"]  # ... and kept
+    second = process_modules([*argv, "-o", str(tmp_path / "second.mcap")], cache)
+    assert "crankpress.process.pipeline" in second  # the chain ran
+    assert scipy_design_modules(second) == []
+    assert (tmp_path / "first.mcap").read_bytes() == (tmp_path / "second.mcap").read_bytes()
