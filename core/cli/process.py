@@ -159,7 +159,7 @@ def add_process(sub: argparse._SubParsersAction) -> None:
     from ..recording.output import OutputKind
 
     add_output(p, f"derived recording ({beside_input(OutputKind.RECORDING, PROCESSED_TAG)})")
-    # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in scipy.signal, seconds
+    # PipelineConfig.step_deg (a literal here: importing process.pipeline pulls in numba, a second
     # on every `crankpress --help`); tests/cli/test_cli_defaults.py keeps the two equal
     p.add_argument("--step", type=crank_step(360.0, 10.0, "1.0, or 0.5 for a finer grid"), default=1.0,
                    help="crank-angle grid step, deg, of the pressure and, on an encoder, of the speed and "

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from ..process.tdc import FiredTdcResult, TdcResult
 
 #: Largest accepted difference between the two methods, deg (``--tolerance``): process.tdc.METHODS_TOLERANCE_DEG
-#: (a literal here: importing process.tdc pulls in scipy); tests/cli/test_cli_defaults.py keeps the two equal.
+#: (a literal here: importing process.tdc pulls in numba); tests/cli/test_cli_defaults.py keeps the two equal.
 DEFAULT_TOLERANCE_DEG = 0.2
 
 

@@ -5,7 +5,9 @@ machine code in its on-disk cache (``__pycache__`` beside the sources, or ``NUMB
 every kernel of crankpress is ``cache=True``. ``warm`` runs the commands themselves on a small
 simulated test bed in a temporary folder (a coast-down, a fired and a motored test point, a
 tooth wheel, a model of a few epochs), so that exactly the kernels and argument types a real
-run uses are compiled; ``make`` runs it once after installing.
+run uses are compiled; ``make`` runs it once after installing. The same runs leave the filter
+designs of ``process`` and ``tdc`` in the design cache (:mod:`crankpress.process.design_cache`),
+so that they start without importing scipy.
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ def add_warm(sub: argparse._SubParsersAction) -> None:
         description=(
             "Compile the numba kernels of record, calibrate, process, tdc, train, predict and evaluate "
             "by running those commands on a small simulated test bed in a temporary folder, and keep "
-            "them in numba's on-disk cache (beside the sources, or under NUMBA_CACHE_DIR). A first run "
+            "them in numba's on-disk cache (beside the sources, or under NUMBA_CACHE_DIR), and the filter "
+            "designs of process and tdc in crankpress's cache folder (CRANKPRESS_CACHE_DIR, else "
+            "$XDG_CACHE_HOME/crankpress or ~/.cache/crankpress). A first run "
             "on a new machine (or after an update) then loads them instead of compiling for a minute; "
             "`make` runs it once after installing. With a warm cache it only checks them (a few seconds "
             "per command)."
@@ -106,6 +110,7 @@ def _captured() -> Iterator[tuple[io.StringIO, io.StringIO]]:
 def run_warm(args: argparse.Namespace) -> int:
     import tempfile
 
+    from ..process import design_cache
     from ..progress import bar
     from ..wording import seconds
     from . import main
@@ -113,6 +118,7 @@ def run_warm(args: argparse.Namespace) -> int:
     print("compiling the numba kernels of record, calibrate, process, tdc, train, predict and evaluate ahead",
           flush=True)
     print(f"  into {cache_location()}", flush=True)
+    print(f"  and the filter designs into {design_cache.cache_folder()}", flush=True)
     print(f"  (about {seconds(WARM_S)} on 2 cores with an empty cache; a few seconds a command once cached)",
           flush=True)
     t0 = time.perf_counter()

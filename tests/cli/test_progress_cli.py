@@ -188,8 +188,10 @@ def test_record_draws_its_bar_on_a_terminal_stderr_only_and_not_with_quiet(tmp_p
 @pytest.mark.slow
 def test_first_line_within_2_s_and_the_compile_notice_exactly_when_the_cache_is_cold(tmp_path, raw_files):
     """An empty NUMBA_CACHE_DIR: `process` says what it does within 2 s and that it compiles; the
-    second run compiles nothing and says nothing of it; after `warm`, neither does `train`."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    second run compiles nothing and says nothing of it; after `warm`, neither does `train`, and `warm`
+    has filled an empty design cache with the filter designs `process` uses."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache"),
+           "CRANKPRESS_CACHE_DIR": str(tmp_path / "first-cache")}
     argv = ["process", str(raw_files / "run.mcap"), "--encoder", str(raw_files / "enc.json"),
             "-o", str(tmp_path / "p.mcap")]
     first, out, err, status = _run_timed(argv, env, tmp_path)
@@ -201,9 +203,12 @@ def test_first_line_within_2_s_and_the_compile_notice_exactly_when_the_cache_is_
     first, out, err, status = _run_timed([*argv, "--overwrite"], env, tmp_path)
     assert status == 0 and "compiling" not in err, err
     assert first < 2.0 * load_factor(), f"first line after {first:.2f} s (cache warm)"
+    env["CRANKPRESS_CACHE_DIR"] = str(tmp_path / "warm-cache")
     _, out, err, status = _run_timed(["warm"], env, tmp_path)
     assert status == 0, err
     assert re.search(r"^warm: done in \S+ (s|min)", out, re.M), out
+    assert {p.name.split("-")[0] for p in (tmp_path / "warm-cache" / "designs").iterdir()} == {
+        "order_filter_sos", "order_filter_constants", "grid_fir"}
     train = ["train", str(tmp_path / "p.mcap"), "-o", str(tmp_path / "m"), "--epochs", "2", "--train-cycles", "10",
              "--val-cycles", "5", "--gap", "0", "--no-baselines"]
     _, out, err, status = _run_timed(train, env, tmp_path)
