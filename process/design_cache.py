@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["design", "cache_folder", "CACHE_ENV"]
+__all__ = ["design", "design_array", "cache_folder", "CACHE_ENV"]
 
 #: Environment variable naming the cache folder (default: ``$XDG_CACHE_HOME/crankpress``,
 #: else ``~/.cache/crankpress``).
@@ -62,25 +62,34 @@ def _versions() -> tuple[str, str]:
     return version("scipy"), np.__version__
 
 
-def design(kind: str, params: Mapping[str, object], compute: Callable[[], Values]) -> Values:
+def design(kind: str, params: Mapping[str, object], compute: Callable[[], Values],
+           names: tuple[str, ...]) -> Values:
     """The design ``kind`` for ``params`` (JSON-able): read from the cache, or ``compute()``
     (which imports scipy) and stored.
 
-    ``compute`` returns float64 arrays and ints by name; the result has the same names, the
-    arrays read-only.
+    ``compute`` returns float64 arrays and ints by the ``names``; the result has the same names,
+    the arrays read-only (an entry with other names is a miss).
     """
     scipy_version, numpy_version = _versions()
     key = {"format": _FORMAT, "kind": kind, "params": dict(params), "scipy": scipy_version, "numpy": numpy_version}
     text = json.dumps(key, sort_keys=True)
     path = cache_folder() / f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:20]}.json"
     values = _read(path, key)
-    if values is None:
+    if values is None or sorted(values) != sorted(names):
         values = compute()
         _write(path, key, values)
     for value in values.values():
         if isinstance(value, np.ndarray):
             value.setflags(write=False)
     return values
+
+
+def design_array(kind: str, params: Mapping[str, object], compute: Callable[[], np.ndarray]) -> np.ndarray:
+    """:func:`design` of a design that is one float64 array (read-only)."""
+    value = design(kind, params, lambda: {"array": compute()}, ("array",))["array"]
+    if not isinstance(value, np.ndarray):
+        raise TypeError(f"design cache entry {kind} holds {value!r}, not an array")
+    return value
 
 
 def _encode(value: np.ndarray | int) -> object:

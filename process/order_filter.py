@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .design_cache import design
+from .design_cache import design, design_array
 from .iir import _backward_segments, _sosfilt_backward, _sosfilt_forward, _sosfilt_forward_pair
 from .state import evolve
 
@@ -42,8 +42,8 @@ def _order_filter_sos(samples_per_rev: int, cutoff_order: float, poles: int, sto
     wn = cutoff_order / (samples_per_rev / 2.0)
     if not 0 < wn < 1:
         raise ValueError(f"cut-off order {cutoff_order} needs more than {2 * cutoff_order:g} samples per revolution")
-    return design("order_filter_sos", {"poles": poles, "stop_db": stop_db, "wn": wn},
-                  lambda: {"sos": _cheby2_sos(poles, stop_db, wn)})["sos"]
+    return design_array("order_filter_sos", {"poles": poles, "stop_db": stop_db, "wn": wn},
+                        lambda: _cheby2_sos(poles, stop_db, wn))
 
 
 def _cheby2_sos(poles: int, stop_db: float, wn: float) -> np.ndarray:
@@ -104,7 +104,8 @@ def _filter_constants(sos_bytes: bytes, shape: tuple, tol: float) -> tuple:
     design cache (:mod:`.design_cache`, keyed by the coefficients' bits; read-only)."""
     sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(shape).copy()
     params = {"sos": [float(v).hex() for v in sos.ravel()], "shape": list(shape), "tol": tol}
-    values = design("order_filter_constants", params, lambda: _filter_constants_scipy(sos, tol))
+    values = design("order_filter_constants", params, lambda: _filter_constants_scipy(sos, tol),
+                    ("zi_unit", "lookahead"))
     return values["zi_unit"], int(values["lookahead"])
 
 

@@ -53,7 +53,7 @@ import numpy as np
 from ..recording.blocks import AnalogBlock
 from .calibration import EncoderCalibration
 from .coalesce import AnalogRun
-from .design_cache import design
+from .design_cache import design_array
 from .interp import _lagrange4_grid
 from .revolutions import Revolutions
 from .simd import cubic_row4
@@ -140,8 +140,8 @@ def _grid_fir(ratio: int, half_width: int, grid_cutoff: float, kaiser_beta: floa
         h[n // 2] = 1.0
         return h
     cutoff = grid_cutoff / ratio  # fraction of the fine grid's Nyquist
-    h = design("grid_fir", {"taps": n, "cutoff": cutoff, "kaiser_beta": kaiser_beta},
-               lambda: {"h": _kaiser_firwin(n, cutoff, kaiser_beta)})["h"]
+    h = design_array("grid_fir", {"taps": n, "cutoff": cutoff, "kaiser_beta": kaiser_beta},
+                     lambda: _kaiser_firwin(n, cutoff, kaiser_beta))
     return h / h.sum()
 
 

@@ -79,11 +79,12 @@ def test_an_entry_is_read_back_not_recomputed_and_keyed_by_its_parameters(cache)
         calls.append(1)
         return {"h": np.array([0.1, 1.0 / 3.0]), "n": 7}
 
-    first = design_cache.design("test", {"a": 1.5}, compute)
-    again = design_cache.design("test", {"a": 1.5}, compute)
+    first = design_cache.design("test", {"a": 1.5}, compute, ("h", "n"))
+    again = design_cache.design("test", {"a": 1.5}, compute, ("h", "n"))
     assert calls == [1] and again["n"] == 7 and same_bits(again["h"], first["h"])
-    design_cache.design("test", {"a": 2.5}, compute)
+    design_cache.design("test", {"a": 2.5}, compute, ("h", "n"))
     assert calls == [1, 1]
+    assert design_cache.design("test", {"a": 1.5}, lambda: {"g": 3}, ("g",)) == {"g": 3}  # other names: a miss
 
 
 def test_an_entry_of_another_scipy_or_a_corrupt_one_is_designed_again(cache, monkeypatch):
@@ -91,20 +92,20 @@ def test_an_entry_of_another_scipy_or_a_corrupt_one_is_designed_again(cache, mon
 
     def compute():
         calls.append(1)
-        return {"h": np.array([0.25])}
+        return np.array([0.25])
 
-    design_cache.design("test", {"a": 1}, compute)
+    design_cache.design_array("test", {"a": 1}, compute)
     (entry,) = cache.glob("test-*.json")
     scipy_version, numpy_version = design_cache._versions()
     monkeypatch.setattr(design_cache, "_versions", lambda: ("0.1.0", numpy_version))
-    design_cache.design("test", {"a": 1}, compute)
+    design_cache.design_array("test", {"a": 1}, compute)
     assert calls == [1, 1]
     monkeypatch.setattr(design_cache, "_versions", lambda: (scipy_version, numpy_version))
 
     entry.write_text("{not json", encoding="utf-8")
-    assert design_cache.design("test", {"a": 1}, compute)["h"][0] == 0.25
+    assert design_cache.design_array("test", {"a": 1}, compute)[0] == 0.25
     assert calls == [1, 1, 1]
-    assert json.loads(entry.read_text(encoding="utf-8"))["values"]["h"]["hex"] == [(0.25).hex()]  # written anew
+    assert json.loads(entry.read_text(encoding="utf-8"))["values"]["array"]["hex"] == [(0.25).hex()]  # written anew
 
 
 def test_a_cache_folder_that_cannot_be_made_only_costs_the_design(tmp_path, monkeypatch):
@@ -112,9 +113,9 @@ def test_a_cache_folder_that_cannot_be_made_only_costs_the_design(tmp_path, monk
     blocker.write_text("", encoding="utf-8")
     monkeypatch.setenv(design_cache.CACHE_ENV, str(blocker))
     calls = []
-    values = design_cache.design("test", {"a": 1}, lambda: calls.append(1) or {"h": np.array([2.0])})
-    values = design_cache.design("test", {"a": 1}, lambda: calls.append(1) or {"h": np.array([2.0])})
-    assert calls == [1, 1] and values["h"][0] == 2.0
+    for _ in range(2):
+        value = design_cache.design_array("test", {"a": 1}, lambda: calls.append(1) or np.array([2.0]))
+    assert calls == [1, 1] and value[0] == 2.0
 
 
 def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
