@@ -45,12 +45,13 @@ Values = dict[str, "np.ndarray | int"]
 
 
 def cache_folder() -> Path:
-    """Folder of the design cache: ``$CRANKPRESS_CACHE_DIR``, ``$XDG_CACHE_HOME/crankpress`` or
-    ``~/.cache/crankpress``, then ``designs`` in it."""
+    """Folder of the design cache: ``$CRANKPRESS_CACHE_DIR``, ``$XDG_CACHE_HOME/crankpress`` (an
+    absolute one, as the XDG specification has it) or ``~/.cache/crankpress``, then ``designs`` in it."""
     root = os.environ.get(CACHE_ENV)
     if not root:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        root = os.path.join(xdg, "crankpress") if xdg else os.path.join(os.path.expanduser("~"), ".cache", "crankpress")
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        root = (os.path.join(xdg, "crankpress") if os.path.isabs(xdg)
+                else os.path.join(os.path.expanduser("~"), ".cache", "crankpress"))
     return Path(root) / "designs"
 
 

@@ -122,5 +122,9 @@ def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv(design_cache.CACHE_ENV, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert design_cache.cache_folder() == tmp_path / "xdg" / "crankpress" / "designs"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/cache")  # ignored (XDG: absolute paths only)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert design_cache.cache_folder() == tmp_path / "home" / ".cache" / "crankpress" / "designs"
     monkeypatch.setenv(design_cache.CACHE_ENV, str(tmp_path / "own"))
     assert design_cache.cache_folder() == tmp_path / "own" / "designs"
+
