@@ -7,8 +7,9 @@ dozen numbers that depend only on their parameters. :func:`design` therefore kee
 design in a JSON file in the user's cache folder (:func:`cache_folder`) and imports scipy
 only on a miss: the first run with new parameters computes the design with scipy and writes
 it (atomically), later runs read it back. Floats are stored as ``float.hex``, so a design read
-back is scipy's to the bit; an entry is keyed by its parameters and by the versions of
-scipy and NumPy that computed it, so an update computes it again. A cache that cannot be
+back is scipy's to the bit; an entry is keyed by its parameters, by the versions of scipy and
+NumPy that computed it and by the CPU (:func:`_computed_by`), so an update or another kind of
+machine sharing the folder computes it again. A cache that cannot be
 written (a read-only home) or an entry that cannot be read only costs the scipy import.
 
 Why a cache and not a NumPy port of the designs: scipy's ``cheby2``/``zpk2sos`` (complex
@@ -56,11 +57,19 @@ def cache_folder() -> Path:
 
 
 @functools.cache
-def _versions() -> tuple[str, str]:
-    """(scipy, NumPy) versions that key an entry (scipy's from its metadata: not imported)."""
+def _computed_by() -> dict[str, str]:
+    """What a design's bits depend on besides its parameters, part of an entry's key: the scipy
+    and NumPy versions (scipy's from its metadata: not imported) and the CPU as numba's cache
+    names it (its name and features: the BLAS/LAPACK kernels a solve runs are chosen per CPU),
+    so that a cache folder shared by several machines holds an entry per kind of CPU."""
+    import platform
     from importlib.metadata import version
 
-    return version("scipy"), np.__version__
+    import llvmlite.binding as llvm  # loaded with numba by every stage that designs a filter
+
+    features = llvm.get_host_cpu_features().flatten()
+    return {"scipy": version("scipy"), "numpy": np.__version__, "machine": platform.machine(),
+            "cpu": llvm.get_host_cpu_name(), "cpu_features": hashlib.sha256(features.encode()).hexdigest()[:16]}
 
 
 def design(kind: str, params: Mapping[str, object], compute: Callable[[], Values],
@@ -71,8 +80,7 @@ def design(kind: str, params: Mapping[str, object], compute: Callable[[], Values
     ``compute`` returns float64 arrays and ints by the ``names``; the result has the same names,
     the arrays read-only (an entry with other names is a miss).
     """
-    scipy_version, numpy_version = _versions()
-    key = {"format": _FORMAT, "kind": kind, "params": dict(params), "scipy": scipy_version, "numpy": numpy_version}
+    key = {"format": _FORMAT, "kind": kind, "params": dict(params), **_computed_by()}
     text = json.dumps(key, sort_keys=True)
     path = cache_folder() / f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:20]}.json"
     values = _read(path, key)

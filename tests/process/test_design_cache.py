@@ -1,5 +1,5 @@
 """The filter designs read back from the design cache are scipy's to the bit, for many parameter sets;
-an entry of another scipy, a corrupt entry or a folder that cannot be written costs only a new design."""
+an entry of another scipy or CPU, a corrupt entry or a folder that cannot be written costs only a new design."""
 
 from __future__ import annotations
 
@@ -87,7 +87,7 @@ def test_an_entry_is_read_back_not_recomputed_and_keyed_by_its_parameters(cache)
     assert design_cache.design("test", {"a": 1.5}, lambda: {"g": 3}, ("g",)) == {"g": 3}  # other names: a miss
 
 
-def test_an_entry_of_another_scipy_or_a_corrupt_one_is_designed_again(cache, monkeypatch):
+def test_an_entry_of_another_scipy_or_cpu_or_a_corrupt_one_is_designed_again(cache, monkeypatch):
     calls = []
 
     def compute():
@@ -96,15 +96,16 @@ def test_an_entry_of_another_scipy_or_a_corrupt_one_is_designed_again(cache, mon
 
     design_cache.design_array("test", {"a": 1}, compute)
     (entry,) = cache.glob("test-*.json")
-    scipy_version, numpy_version = design_cache._versions()
-    monkeypatch.setattr(design_cache, "_versions", lambda: ("0.1.0", numpy_version))
-    design_cache.design_array("test", {"a": 1}, compute)
-    assert calls == [1, 1]
-    monkeypatch.setattr(design_cache, "_versions", lambda: (scipy_version, numpy_version))
+    here = design_cache._computed_by()
+    for other in ({"scipy": "0.1.0"}, {"cpu": "another-cpu"}):
+        monkeypatch.setattr(design_cache, "_computed_by", lambda other=other: {**here, **other})
+        design_cache.design_array("test", {"a": 1}, compute)
+    assert calls == [1, 1, 1]
+    monkeypatch.setattr(design_cache, "_computed_by", lambda: here)
 
     entry.write_text("{not json", encoding="utf-8")
     assert design_cache.design_array("test", {"a": 1}, compute)[0] == 0.25
-    assert calls == [1, 1, 1]
+    assert calls == [1, 1, 1, 1]
     assert json.loads(entry.read_text(encoding="utf-8"))["values"]["array"]["hex"] == [(0.25).hex()]  # written anew
 
 
