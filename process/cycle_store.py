@@ -251,7 +251,7 @@ def put_trace(buf: GridBuffer, tr: AngleTrace) -> GridBuffer:
     return GridBuffer(buf.step_deg, first, row_end + add - (first - store_first), store_first, store, store_t, written)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _put_rows(store, store_t, row, gap, vals, t):
     """``gap`` NaN columns at ``row``, then ``vals`` (n, n_ch) transposed and ``t`` (n,)."""
     for g in range(gap):
@@ -313,7 +313,7 @@ class CyclesState:
     pegging: str = "auto"
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _column_mean(x, i0, i1):
     """Mean of ``x[i0:i1]``; NaN if any sample is NaN (plain loop sum / n)."""
     acc = 0.0

@@ -86,7 +86,7 @@ def edges_init(origin: CounterOrigin | None = None) -> EdgeState:
     return EdgeState(origin_raw=o.trigger_raw, first_edge_ticks=tuple(o.first_edge_ticks))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _unwrap(raw, last_raw, last_abs, modulus, out):
     """``out[i] = out[i-1] + (raw[i] - raw[i-1]) mod modulus`` continuing from (last_raw, last_abs)."""
     prev_raw, acc = last_raw, last_abs

@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sosfilt_forward(sos, x, zi, y):
     """Filter ``x`` into ``y`` (same length) from state ``zi`` (n_sections, 2), updated in place."""
     n_sections = sos.shape[0]
@@ -27,7 +27,7 @@ def _sosfilt_forward(sos, x, zi, y):
         y[i] = v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sosfilt_forward_pair(sos, x1, x2, zi1, zi2, y1, y2):
     """:func:`_sosfilt_forward` of two signals of equal length through the same filter at
     once (two independent recursions: one alone is bound by its latency); the same
@@ -49,7 +49,7 @@ def _sosfilt_forward_pair(sos, x1, x2, zi1, zi2, y1, y2):
         y2[i] = u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sosfilt_backward(sos, x, zi_unit, start, stop, y):
     """Filter ``x[start:stop]`` backwards (time-reversed) into ``y[0:stop-start]``.
 
@@ -70,7 +70,7 @@ def _sosfilt_backward(sos, x, zi_unit, start, stop, y):
         y[i - start] = v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _backward_segments(sos, x, zi_unit, segment, lookahead, n_segments, out):
     """Backward pass of ``n_segments`` consecutive segments of ``x``, each started
     ``lookahead`` samples past its end; segment ``j`` fills ``out[j*segment:(j+1)*segment]``.

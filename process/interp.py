@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _stencil(x, y, i):
     """Nodes ``x[i-1 .. i+2]`` and the weights ``y_k / prod_{l != k}(x_k - x_l)`` of their cubic."""
     x0, x1, x2, x3 = x[i - 1], x[i], x[i + 1], x[i + 2]
@@ -22,14 +22,14 @@ def _stencil(x, y, i):
     return x0, x1, x2, x3, w0, w1, w2, w3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cubic_at(v, x0, x1, x2, x3, w0, w1, w2, w3):
     """The cubic of a :func:`_stencil` at ``v`` (products only, no division)."""
     a, b, c, d = v - x0, v - x1, v - x2, v - x3
     return (b * c) * (d * w0 + a * w3) + (a * d) * (c * w1 + b * w2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _lagrange4(x, y, q, out):
     """``out[j]`` = cubic through the 4 nodes around ``q[j]``; ``q`` sorted within
     ``[x[1], x[-2]]`` (outside it the nearest 4 nodes extrapolate).
@@ -51,7 +51,7 @@ def _lagrange4(x, y, q, out):
         out[j] = _cubic_at(v, x0, x1, x2, x3, w0, w1, w2, w3)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _lagrange4_grid(x, y, j0, step, out):
     """:func:`_lagrange4` at the uniform grid ``q_j = (j0 + j) * step``, ``j < out.shape[0]``
     (the queries computed in the loop instead of read from an array; the same values)."""

@@ -110,7 +110,7 @@ def _differences(tail_t: np.ndarray, step_rad: float) -> tuple[np.ndarray, np.nd
     return omega, alpha
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_times_and_differences(node_th, node_t, first_grid, n_new, step, step_rad, tail_in, tail, omega, alpha):
     """Grid times of ``first_grid .. first_grid + n_new - 1`` appended to ``tail_in`` into
     ``tail``, and the raw velocity and acceleration at its interior points: the

@@ -101,7 +101,7 @@ class KnockConfig:
         return knock_frequency_hz(geometry.bore_m, self.temperature_k, self.gamma, self.gas_constant_j_per_kg_k)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _band_top_hz(f_hz, hi_factor, fs_grid_hz, fs_adc_hz):
     """The band's top, Hz: ``hi_factor f`` held below :data:`NYQUIST_SHARE` of the Nyquist of
     the grid and of the ADC (``fs_adc_hz`` <= 0: not known, the grid's alone)."""
@@ -129,7 +129,7 @@ def knock_band_hz(f_hz: float, deg_per_s: float, step_deg: float, sample_rate_hz
     return float(cfg.band_factors[0]) * f_hz, top, ""
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _butter_sections(k_lo, k_hi, sos):
     """``sos`` (4, 6) <- high-pass (``K = tan(pi f_lo / fs)``) then low-pass (``tan(pi f_hi / fs)``)
     Butterworth of order 4 each, bilinear with prewarping, rows ``b0 b1 b2 1 a1 a2``."""
@@ -146,7 +146,7 @@ def _butter_sections(k_lo, k_hi, sos):
         sos[2 + s, 3], sos[2 + s, 4], sos[2 + s, 5] = 1.0, 2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _steady_state(sos, zi):
     """``zi`` (n_sections, 2) <- the states of the cascade at rest under a unit constant input
     (``scipy.signal.sosfilt_zi``, transposed direct form II)."""
@@ -160,7 +160,7 @@ def _steady_state(sos, zi):
         scale *= (b0 + b1 + b2) / (1.0 + a1 + a2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sosfilt4(sos, zi, y, m, reverse):
     """Filter ``y[:m]`` in place through the four sections ``sos`` from the states ``zi`` times
     the first sample of the pass, forwards or (``reverse``) backwards: the arithmetic of
@@ -195,7 +195,7 @@ def _sosfilt4(sos, zi, y, m, reverse):
         y[j] = w
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knock_row(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
                threshold, noise_factor, sos, zi, ext, out):
     """The :data:`KNOCK_FIGURES` of one row ``p`` on the grid ``theta0 + step k`` into ``out``."""
@@ -233,7 +233,7 @@ def _knock_row(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w
         _figures_into(ext, pad - i0, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_factor, out)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _figures_into(y, off, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_factor, out):
     """MAPO, integral, onset, frequency and noise of the band-passed ``y`` (``y[off + i]``: grid point
     ``i``; reference ``ja .. jb - 1``, window ``ka .. kb - 1``) into ``out``."""
@@ -270,7 +270,7 @@ def _figures_into(y, off, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_f
             prev = a
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knock_rows(theta0, step, p_rows, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
                 threshold, noise_factor, out):
     """:func:`_knock_row` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, N_KNOCK)."""

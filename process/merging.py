@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from .cycle_store import CyclesState
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _mod720(x):
     """``x % 720.0`` (Python's float modulo, the same value bit for bit) without the
     division for ``-720 < x < 1440``: there the result is ``x``, ``x - 720`` (exact) or
@@ -37,7 +37,7 @@ def _mod720(x):
     return x % 720.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _merge_owner(theta, base, tdc, p_cyl, owner, p_out):
     """Owner (0-based column) of each angle: the indicated cylinder whose firing TDC is
     nearest (local angle ``mod(theta - base - tdc + 360, 720) - 360`` smallest in magnitude;
@@ -59,7 +59,7 @@ def _merge_owner(theta, base, tdc, p_cyl, owner, p_out):
         p_out[j] = p_cyl[j, o]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _merge_owner_rows(theta, base, tdc, p_cyl, owner, p_out):
     """:func:`_merge_owner` of every row: ``theta`` (n_win, n), ``base`` (n_win,),
     ``p_cyl`` (n_win, n, n_cyl)."""

@@ -145,7 +145,7 @@ def _volume_table(geometry: EngineGeometry, theta0_deg: float, step_deg: float, 
     return geometry.cylinder_volume_m3(theta0_deg + step_deg * np.arange(n))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_small(a, b):
     """``a x = b`` for a small dense system by Gaussian elimination with partial pivoting
     (``a``, ``b`` are overwritten); a LAPACK call costs more than the arithmetic here."""
@@ -173,7 +173,7 @@ def _solve_small(a, b):
     return x
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _poly_fit(x, y, degree):
     """Coefficients (ascending powers) of the least-squares polynomial through (x, y), |x| <= 1."""
     m = degree + 1
@@ -195,7 +195,7 @@ def _poly_fit(x, y, degree):
     return _solve_small(a, b)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _poly_rss(x, y, coef):
     """Residual sum of squares of ``y`` about the polynomial ``coef`` (ascending powers) at ``x``."""
     m = coef.shape[0]
@@ -208,7 +208,7 @@ def _poly_rss(x, y, coef):
     return rss
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _poly_max(x, y, degree):
     """Least-squares polynomial through (x, y), |x| <= 1: (value, u) of its maximum in [-1, 1]
     nearest a stationary point (grid search at 0.01, then Newton on the derivative), and the
@@ -259,7 +259,7 @@ def trapezoid_weights(vol: np.ndarray, i0: int, i1: int) -> np.ndarray:
     return w
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dot4(x, w, i0, i1):
     """``sum_{i0 <= j < i1} x_j w_j`` in four interleaved partial sums (unsigned indices)."""
     s0 = s1 = s2 = s3 = 0.0
@@ -274,7 +274,7 @@ def _dot4(x, w, i0, i1):
     return (s0 + s1) + (s2 + s3)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dot4_pair(x, y, w, i0, i1):
     """:func:`_dot4` of ``x`` and of ``y`` with the same ``w`` at once (eight independent
     partial sums instead of four: the loop is bound by the additions' latency)."""
@@ -306,7 +306,7 @@ PMAX_NOISE_ALLOWANCE = 3.0
 PMAX_FIT_FLOOR_REL = 1.0e-4
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fit_peak(theta0, step, p_bar, i, h, half_width, degree):
     """:func:`_poly_max` over samples ``i - h .. i + h`` (clipped to the row), scaled by ``half_width``:
     (value, u, residual variance per degree of freedom, number of samples)."""
@@ -317,7 +317,7 @@ def _fit_peak(theta0, step, p_bar, i, h, half_width, degree):
     return v, u, rss / max(hi - lo - degree - 1, 1), hi - lo
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _parabola_peak(p_bar, i):
     """Vertex of the parabola through samples ``i - 1, i, i + 1``: (value, offset in samples, |offset| <= 0.5);
     the sample itself at a row's end or where the three do not make a maximum."""
@@ -333,7 +333,7 @@ def _parabola_peak(p_bar, i):
     return y0 - 0.25 * (ym - yp) * delta, delta
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sampling_bound(p_bar, i):
     """The highest value a concave peak through samples ``i - 2 .. i + 2`` can reach between
     ``i - 1`` and ``i + 1``: on each interval, the crossing of the secants of the two
@@ -353,7 +353,7 @@ def _sampling_bound(p_bar, i):
     return best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _orthonormal_powers(length, degree):
     """Rows ``0 .. degree``: an orthonormal basis of the polynomials of that degree on ``length``
     equally spaced points in [-1, 1] (Gram-Schmidt of the powers, twice)."""
@@ -369,7 +369,7 @@ def _orthonormal_powers(length, degree):
     return q
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _noise_var(p_bar, lo, hi, h, degree, corr):
     """Noise variance of samples ``lo .. hi - 1``: the median residual variance of the peak's own
     fit (degree ``degree`` over ``2 h + 1`` samples) on consecutive blocks tiling them, where the
@@ -413,7 +413,7 @@ def _noise_var(p_bar, lo, hi, h, degree, corr):
     return np.median(v[:n_ok]) / (1.0 - 2.0 / (9.0 * k)) ** 3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, spacing, out):
     """``out[0:2]`` <- Pmax and its angle: the first maximum in the search window, refined
     by :func:`_poly_max` over ``half_width`` either side; returns the highest sample.
@@ -471,7 +471,7 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, sp
     return best_v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _peak_rows(theta0, step, p_rows, search_lo, search_hi, half_width, degree, spacing, out):
     """:func:`_pmax_into` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, 2)."""
     for r in range(p_rows.shape[0]):
@@ -510,7 +510,7 @@ def peak_bar(theta0_deg: float, step_deg: float, p_rows: np.ndarray, config: Met
     return out[:, 0].reshape(p.shape[:-1]), out[:, 1].reshape(p.shape[:-1])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _imep_into(net, gross, v_swept, out):
     """``out[2:5]`` <- net and gross IMEP and PMEP from the ``sum p dV`` (J per bar)."""
     out[2] = net / v_swept
@@ -518,7 +518,7 @@ def _imep_into(net, gross, v_swept, out):
     out[4] = (gross - net) / v_swept
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _heat_increments(p_bar, vol, i_hr0, i_hr1, n_poly, q):
     """``q[j]`` <- the apparent heat released between points ``i_hr0 + j - 1`` and ``i_hr0 + j``
     (``q[0] = 0``), J; their running sum is the heat release."""
@@ -533,7 +533,7 @@ def _heat_increments(p_bar, vol, i_hr0, i_hr1, n_poly, q):
         q[j] = (n_poly * pm * (vw[j] - vw[a]) + vm * (pw[j] - pw[a]) * 1.0e5) * inv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _mfb_into(theta0, step, i_hr0, q, out):
     """``out[5:8]`` <- MFB10/50/90 (deg, linear between the points around each first
     crossing; NaN without heat released) and ``out[9]`` <- the total heat from the running sum ``q``."""
@@ -569,7 +569,7 @@ _K_CLASS, _K_RATIO = FIGURES.index("combustion"), FIGURES.index("heat_ratio")
 assert _K_HEAT_NET == 9, "_mfb_into writes the heat total to column 9"
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _polytropic_fit(p_bar, lnv, i0, i1):
     """``(n, ln C)`` of ``p V^n = C`` (p in bar) by least squares of ``ln p`` on ``ln V`` over points
     ``i0 .. i1 - 1``; NaN with fewer than three points or a pressure not > 0."""
@@ -593,7 +593,7 @@ def _polytropic_fit(p_bar, lnv, i0, i1):
     return n, sy / m + n * xm
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dpdtheta_into(theta0, step, p_bar, i0, i1, h, out):
     """``out[_K_DPDT]``, ``out[_K_THETA_DPDT]`` <- the largest pressure rise rate (bar/deg) and its angle: at
     every point of ``i0 .. i1 - 1`` the slope of the least-squares line through the ``2 h + 1`` points
@@ -630,7 +630,7 @@ def _dpdtheta_into(theta0, step, p_bar, i0, i1, h, out):
     out[_K_THETA_DPDT] = theta0 + step * (i0 + best + delta)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fraction_deg(theta0, step, i_hr0, q, target):
     """The angle where the running heat sum ``q`` first reaches ``target`` of its total (the rule of
     :func:`_mfb_into`), deg; NaN without heat released."""
@@ -646,7 +646,7 @@ def _fraction_deg(theta0, step, i_hr0, q, target):
     return np.nan
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _woschni_dq_j_deg(p_bar, v_m3, ln_v, k):
     """Woschni's wall heat flow out of the charge at one point, J per crank degree: ``h A (T - T_wall) / (6 N)``
     with ``h = 3.26 B^-0.2 p_kPa^0.8 T^-0.55 w^0.8`` (W/m^2 K), ``w = C1 S_p + C2 V_s T_ivc / (p V)_ivc
@@ -662,7 +662,7 @@ def _woschni_dq_j_deg(p_bar, v_m3, ln_v, k):
     return h * (k[7] + k[8] * v_m3) * (t_k - k[9]) * k[10]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _wall_heat_j(p_bar, vol, lnv, i0, i1, stride, step, n_c, ln_c, pv_ivc, speed_rpm, par):
     """The wall heat of points ``i0 .. i1 - 1``, J: :func:`_woschni_dq_j_deg` every ``stride`` points (and
     at the last), trapezoidal; the motored pressure is the compression's fit ``C / V^n`` and ``(p V)_ivc``
@@ -685,7 +685,7 @@ def _wall_heat_j(p_bar, vol, lnv, i0, i1, stride, step, n_c, ln_c, pv_ivc, speed
     return total
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _combustion_into(theta0, step, p_bar, vol, lnv, q, i_hr0, speed_rpm, cidx, cpar, out):
     """The combustion figures into ``out`` from the running net heat sum ``q`` (:func:`_mfb_into` has run):
     polytropic indices, max dp/dtheta, MFB05 and the burn durations, the gross heat release, the
@@ -708,7 +708,7 @@ def _combustion_into(theta0, step, p_bar, vol, lnv, q, i_hr0, speed_rpm, cidx, c
                                              pv_ivc, speed_rpm, cpar)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cycle_metrics_kernel(theta0, step, p_bar, spacing, speed_rpm, vol, w_net, w_gross, search_lo, search_hi,
                           half_width, degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, lnv, cidx, cpar, out):
     """All per-cycle figures of one cylinder cycle on a uniform local grid.
@@ -731,7 +731,7 @@ def _cycle_metrics_kernel(theta0, step, p_bar, spacing, speed_rpm, vol, w_net, w
     _combustion_into(theta0, step, p_bar, vol, lnv, q, i_hr0, speed_rpm, cidx, cpar, out)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cycle_metrics_pair(theta0, step, pa, pb, sa, sb, ra, rb, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, lnv, cidx, cpar, out_a, out_b,
                         qa, qb):
@@ -809,7 +809,7 @@ def _grid_of(th: np.ndarray) -> tuple:
     return float(th[0]), float(th[-1] - th[0]) / (n - 1), n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cycle_metrics_rows(theta0, step, p_rows, spacings, speeds, vol, w_net, w_gross, search_lo, search_hi, half_width,
                         degree, i_gross0, i_gross1, i_hr0, i_hr1, n_poly, v_swept, lnv, cidx, cpar, out):
     """:func:`_cycle_metrics_kernel` for every row of ``p_rows`` (n_cycles, n) into ``out``

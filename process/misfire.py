@@ -268,7 +268,7 @@ def _add_firings(state: MisfireState, firings: list, speeds: np.ndarray, t_tdc: 
     return state
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _rate_firings(mode, speeds, cyl_idx, ref, hist, n_hist, gram, moment, ms, dev, rough, rating,
                   taps, threshold, outlier, lam, reach, ref_firings, after_misfires):
     """The per-firing arithmetic of the stage, in place on ``ref``, ``hist`` (the last ``taps``

@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from .cycle_store import CyclesState
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _first_at_or_above(x, i_abs, step, n, strict):
     """Smallest j in [0, n] with ``(i_abs + j) * step >= x`` (``> x`` if ``strict``)."""
     j = int(math.ceil(x / step)) - i_abs
@@ -60,7 +60,7 @@ def _first_at_or_above(x, i_abs, step, n, strict):
     return j
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, x0, f0):
     """``p_out[j] = v[j] + (slope * ((i_abs + j) * step - x0) + f0)`` for ``lo <= j < hi``;
     returns whether any of those ``v[j]`` is NaN.
@@ -77,7 +77,7 @@ def _peg_segment(v, p_out, index_f, lo, hi, i_abs_f, step, slope, x0, f0):
     return hole
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, index_f):
     """Pegged window: ``p_out[j] = values[r0 + j] + interp(theta_j, xp, fp)`` at
     ``theta_j = (i_abs + j) * step`` (``np.interp`` arithmetic, ``xp`` ascending);
@@ -106,7 +106,7 @@ def _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, index_f):
     return -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=0.0):
     """:func:`_peg_into`, and ``theta_out[j] = theta_j - theta_sub`` (e.g. local angles)."""
     for j in range(n):
@@ -114,7 +114,7 @@ def _peg_kernel(values, r0, n, i_abs, step, xp, fp, theta_out, p_out, theta_sub=
     return _peg_into(values, r0, n, i_abs, step, xp, fp, p_out, np.arange(n) * 1.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _peg_windows(values, a_deg, step, shift, buf_first, buf_end, store_first, n, xp, fp, kidx, nkn,
                  out, bad, ia_out):
     """:func:`_peg_into` over many windows of one channel. Window ``w`` starts at the
@@ -177,7 +177,7 @@ def knot_deg(state: CyclesState, c: int, k: int) -> float:
     return CYCLE_DEG * k + state.tdc_deg[c] + knot_local_deg(state)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knot_means(man, cyl, b_deg, half_deg, step, buf_first, buf_end, store_first, out):
     """``out[i] = mean(man) - mean(cyl)`` over the grid points within ``half_deg`` of the
     trigger-frame angle ``b_deg[i]`` (:func:`_column_mean` arithmetic); NaN if the window is
@@ -193,7 +193,7 @@ def _knot_means(man, cyl, b_deg, half_deg, step, buf_first, buf_end, store_first
         out[i] = mm - mc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knot_fixed(cyl, b_deg, half_deg, step, buf_first, buf_end, store_first, p_bdc_bar, out):
     """:func:`_knot_means` with the manifold mean replaced by the fixed ``p_bdc_bar``."""
     for i in range(b_deg.shape[0]):
@@ -205,7 +205,7 @@ def _knot_fixed(cyl, b_deg, half_deg, step, buf_first, buf_end, store_first, p_b
         out[i] = p_bdc_bar - _column_mean(cyl, ia - store_first, ib - store_first)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _polytropic_fit(p, x):
     """Least squares ``p + dp = C x``: returns ``(dp, sum of squared residuals)``."""
     m = p.shape[0]
@@ -229,7 +229,7 @@ def _polytropic_fit(p, x):
     return c * xm - pm, spp - c * sxp
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _power_into(v_rel, n, x):
     for j in range(x.shape[0]):
         x[j] = v_rel[j] ** -n
@@ -240,7 +240,7 @@ N_FIT_RANGE = (1.05, 1.6)
 _GOLDEN_STEPS = 50
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knot_polytropic(cyl, ia, m, buf_first, buf_end, store_first, v_rel, n_fixed, n_lo, n_hi, out, n_out):
     """Offset ``dp`` of each compression window by the polytropic fit ``p + dp = C V^-n``.
 
@@ -313,7 +313,7 @@ def _polytropic_knots(state: CyclesState, c: int, ks: Sequence[int]) -> tuple:
     return vals, n_out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _knot_two_point(cyl, ia1, ia2, m, buf_first, buf_end, store_first, x1, x2, out):
     """Two-point polytropic offsets: ``p_i`` the mean of rows ``ia_i .. ia_i + m - 1``
     (:func:`_column_mean`), ``x_i`` the mean of ``V^-n`` there; ``p_i + dp = C x_i`` at both

@@ -241,7 +241,7 @@ def pressure_init(calibration: EncoderCalibration | None = None,
 _SIXTH = 1.0 / 6.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _interp_samples(samples, first, u, out):
     """4-point Lagrange cubic through uniformly spaced samples.
 
@@ -265,7 +265,7 @@ def _interp_samples(samples, first, u, out):
 _INTERP_BLOCK = 1024
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _interp_codes4(codes, first, t, fs, scale, offset, out, col0):
     """:func:`_interp_samples` (4 channels) at the fractional sample indices ``u = t * fs``
     through raw codes, then ``* scale + offset`` per channel, into columns ``col0 ..`` of the
@@ -305,7 +305,7 @@ def _interp_codes4(codes, first, t, fs, scale, offset, out, col0):
             o3[r] = v3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _interp_codes(codes, first, t, fs, scale, offset, out, col0):
     """:func:`_interp_codes4` for any number of channels (the same arithmetic)."""
     for j in range(t.shape[0]):
@@ -322,7 +322,7 @@ def _interp_codes(codes, first, t, fs, scale, offset, out, col0):
             out[c, col0 + j] = v * scale[c] + offset[c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fir_decimate(x, h, ratio, start, n_out, out):
     """``out[c, m] = sum_k h[k] x[c, start + m ratio + k]`` (channel-major: ``x`` (n_ch, n),
     ``out`` (n_ch, n_out)), summed in tap order."""
@@ -336,7 +336,7 @@ def _fir_decimate(x, h, ratio, start, n_out, out):
             out[c, m] = acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fir_decimate3(x, h, ratio, start, n_out, out):
     """:func:`_fir_decimate` of the first 3 rows of ``x`` (the same sums in the same order).
 
@@ -373,7 +373,7 @@ def _fir_decimate3(x, h, ratio, start, n_out, out):
         m += 2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fir_decimate4(x, h, ratio, start, n_out, out):
     """:func:`_fir_decimate` for exactly 4 channels (the same sums in the same order).
 
@@ -481,7 +481,7 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     return evolve(state, node_theta=theta, node_t=t, last_rev=last, pending=tuple(pending))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out, scale, offset):
     """Fine grid points ``j0 .. j1 - 1`` into columns ``col0 ..`` of ``t_out`` (cap,) and
     the channel-major ``vals_out`` (n_ch, cap).

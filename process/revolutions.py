@@ -106,7 +106,7 @@ class RevolutionState:
     deg_channel: str = "deg"
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _mark_zero(deg, lo, s, fraction):
     """Index in ``deg`` (searched from ``lo``) of mark 0 for the 1-ppr edge at ``s``: the first
     fine edge at or after ``s``, or the previous one if it lies within ``fraction`` of the
@@ -117,7 +117,7 @@ def _mark_zero(deg, lo, s, fraction):
     return j
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _index_revolutions(rev, deg, ppr, glitch_ratio, fraction, start, end, n_marks, code, glitch_k, glitch_x,
                        mark_ticks):
     """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.

@@ -165,7 +165,7 @@ def teeth_init(teeth: int = 60, missing: int = 2, *, wheel: Wheel | None = None)
     return TeethState(teeth=teeth, missing=missing, row=np.full(teeth - missing, -1, np.int64))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _tooth_fault(p, g, have_ratio, ratio, d1, exp_ratio, event, wide, threshold, glitch_ratio):
     """Fault code of one tooth at wheel position ``p`` (0 = first after the reference gap)."""
     if have_ratio and d1 <= 0:
@@ -185,7 +185,7 @@ def _tooth_fault(p, g, have_ratio, ratio, d1, exp_ratio, event, wide, threshold,
     return OK
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _classify(x, class_ratio):
     """Index of the expected gap ratio nearest to ``x`` (in log)."""
     best, k = np.inf, 0
@@ -196,7 +196,7 @@ def _classify(x, class_ratio):
     return k
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _emit(c, cx, row, end, out_i, index, start, stop, code, pos, xr, n_have, marks):
     """Close the open revolution into output row ``out_i``."""
     index[out_i] = c[C_REV]
@@ -212,7 +212,7 @@ def _emit(c, cx, row, end, out_i, index, start, stop, code, pos, xr, n_have, mar
     return out_i + 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _open(c, cx, row, rev, f, p, x):
     """Start revolution ``rev`` with fault ``f`` (at tooth ``p``, ratio ``x``)."""
     c[C_REV] = rev
@@ -224,7 +224,7 @@ def _open(c, cx, row, rev, f, p, x):
         row[k] = -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
                 index, start, stop, code, pos, xr, n_have, marks):
     """:func:`_sync_wheel` on a ``teeth - missing`` wheel with one gap (``row.shape[0]`` teeth)."""
@@ -246,7 +246,7 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
                        index, start, stop, code, pos, xr, n_have, marks)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, class_ratio, need_count,
                 threshold, beside_ratio, glitch_ratio, c, cx, row,
                 index, start, stop, code, pos, xr, n_have, marks):
