@@ -5,7 +5,8 @@ Every derived recording (``crankpress process`` on either path, ``crankpress rec
 sensor and test-point metadata, a ``provenance`` section (source file name and, for a
 finished file, its SHA-256; the calibration's source; the settings; the crankpress
 version) and the calibration table as an attachment (``encoder.json`` / ``teeth.json``).
-:func:`write_derived` writes a whole file atomically (:mod:`crankpress.recording.output`).
+:func:`write_derived` writes a whole file atomically (:mod:`crankpress.recording.output`), the
+serialising and compressing in a writer thread unless told otherwise.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from .. import __version__
+from ..background import Behind
 from ..recording.blocks import Block
 from ..recording.recorder import Recorder
 from .pipeline import PipelineConfig
@@ -33,6 +35,8 @@ _CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibratio
 _NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nominal pitch)",
                    "angle": "the export's crank-angle column (no crank signal)"}
 _ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json", "angle": ""}
+#: Derived blocks waiting for the writer thread of :func:`write_derived`, at most.
+WRITE_BEHIND_BLOCKS = 64
 
 
 def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -139,9 +143,13 @@ def open_derived(path: str | Path, config: PipelineConfig, *, source_metadata: d
 
 def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConfig, *, source: str | Path,
                   source_metadata: dict, overwrite: bool = False, provenance: dict | None = None,
-                  source_sha256: str | None = None) -> None:
+                  source_sha256: str | None = None, overlap: bool = True) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source`` (its SHA-256
     ``source_sha256``, when the caller has it already; else read here).
+
+    With ``overlap``, the blocks are serialised, chunked and compressed in a writer thread, at most
+    :data:`WRITE_BEHIND_BLOCKS` behind the iteration of ``blocks`` (which runs the chain in the
+    calling thread); the same calls in the same order as without, so the same bytes.
 
     The file appears only when complete: it is written to an exclusive temporary file
     and renamed (:mod:`crankpress.recording.output`); an error (or Ctrl-C) while
@@ -159,5 +167,10 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
                       source_sha256=source_sha256 if source_sha256 is not None else sha256_of(source_path),
                       overwrite=overwrite, inputs=(source_path,),
                       provenance=provenance) as out:
-        for d in blocks:
-            out.write(d)
+        if not overlap:
+            for d in blocks:
+                out.write(d)
+            return
+        with Behind(out.write, WRITE_BEHIND_BLOCKS, name="crankpress-writer") as writer:
+            for d in blocks:
+                writer.put(d)

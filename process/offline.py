@@ -3,9 +3,11 @@
 :func:`process_recording` reads the file's :class:`~crankpress.recording.info.RecordingInfo`,
 configures the chain with :meth:`~crankpress.process.pipeline.PipelineConfig.for_recording`
 (test-bed encoder or tooth wheel, from the recording's declared kind), reads the raw
-topics coalesced into runs of :data:`COALESCE_S` seconds, runs them through
+topics coalesced into runs of :data:`COALESCE_S` seconds (:func:`raw_runs`), runs them through
 :func:`~crankpress.process.pipeline.run` and writes the result with
-:func:`~crankpress.process.derived.write_derived`.
+:func:`~crankpress.process.derived.write_derived`. With ``overlap`` (the default) the reading,
+decompression and decoding run in a reader thread and the writing in a writer thread, beside
+the processing in the calling thread (:mod:`crankpress.background`); the bytes written are the same.
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ EXCLUSION_ADVICE = {
 }
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
+#: Coalesced runs the reader thread holds ready ahead of the processing, at most.
+READ_AHEAD_RUNS = 2
 
 
 @dataclass
@@ -166,6 +170,24 @@ def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
         yield block
 
 
+def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True) -> Iterator[Any]:
+    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`) coalesced into runs of
+    :data:`COALESCE_S` seconds, as offline processing feeds them to the chain.
+
+    With ``overlap``, they are read, decompressed, decoded and coalesced in a reader thread, at
+    most :data:`READ_AHEAD_RUNS` runs ahead (:func:`~crankpress.background.ahead`); the runs, and
+    the errors raised, are those of the one-thread read.
+    """
+    from .coalesce import coalesce
+
+    runs = coalesce(read_blocks(rec, topics), COALESCE_S)
+    if not overlap:
+        return runs
+    from ..background import ahead
+
+    return ahead(runs, READ_AHEAD_RUNS, name="crankpress-reader")
+
+
 def read_counter_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.CounterBlock]:
     """The counter blocks (encoder edges) of ``topics`` of ``rec`` in file order.
 
@@ -186,7 +208,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
                       engine: EngineDescription | None = None, engine_note: str | None = None,
                       info: RecordingInfo | None = None, check_tdc_offset: bool = False,
-                      source_sha256: str | None = None, **pipeline_options: Any) -> ProcessSummary:
+                      source_sha256: str | None = None, overlap: bool = True,
+                      **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
     A recording with raw encoder topics goes through the encoder path (kinematics,
@@ -230,8 +253,11 @@ def process_recording(src: str | Path, dst: str | Path, *,
         Compare the TDC offset processed with (a stated one) with the fired-cycle estimate of the
         first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
         the file): a warning in the summary when they disagree.
+    overlap : bool
+        Read in a reader thread and write in a writer thread beside the processing
+        (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
+        the calling thread. The derived file's bytes are the same.
     """
-    from .coalesce import coalesce
     from .derived import pressure_provenance, write_derived
     from .pipeline import PipelineConfig, run
 
@@ -255,7 +281,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    blocks = track_data(coalesce(read_blocks(rec, raw), COALESCE_S), bar, every_s=0.5)
+    runs = raw_runs(rec, raw, overlap=overlap)
+    blocks = track_data(runs, bar, every_s=0.5)
     from .tdc import PressureSample, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
@@ -264,9 +291,13 @@ def process_recording(src: str | Path, dst: str | Path, *,
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
-                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})})
+                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})},
+                      overlap=overlap)
     finally:
         bar.close()
+        close_runs = getattr(runs, "close", None)
+        if close_runs is not None:  # stops the reader thread now, also when the run failed
+            close_runs()
     if check and config.tdc_offset_deg is not None:
         warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks,
                                         config.cycles_config().indicated, f"crankpress tdc {src} --fired")
