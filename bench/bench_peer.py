@@ -49,8 +49,9 @@ Measured, median of ``--repeat`` runs, (a), (b), (c) and the peer's reading alte
 (b) crankpress's processing of the raw blocks read beforehand, in memory: the offline runs
     of ``COALESCE_S`` seconds through :func:`crankpress.process.pipeline.run`
     (bench/bench_process.py's "processing only");
-(c) crankpress read + process from the file, as ``crankpress process`` does it
-    (bench/bench_process.py's "(b)").
+(c) crankpress read + process from the file, as ``crankpress process`` does it:
+    :func:`crankpress.process.offline.raw_runs` (reading in a reader thread beside the chain)
+    into :func:`crankpress.process.pipeline.run`, without writing a derived file (the peer writes none).
 
 Prints (b)/(a) (acceptance: <= 0.8) and (c)/(a) (acceptance: <= 1.5), each the median of
 the runs' ratios, and the agreement of the cylinder cycles both produce: the median absolute
@@ -75,7 +76,7 @@ from scipy import signal
 from crankpress.process import pipeline as P
 from crankpress.process.calibration import EncoderCalibration, calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
-from crankpress.process.offline import COALESCE_S
+from crankpress.process.offline import COALESCE_S, raw_runs
 from crankpress.recording.blocks import AnalogBlock, CounterBlock, CounterKind, CycleMetrics, Kinematics
 from crankpress.recording.info import read_info
 from crankpress.recording.reader import open_recording
@@ -271,8 +272,8 @@ def crankpress_process(blocks, cfg) -> list:
 
 
 def crankpress_read_and_process(path, cfg) -> int:
-    blocks = coalesce((b for _topic, _t, b in open_recording(path).iter_messages(RAW_TOPICS)), COALESCE_S)
-    return sum(1 for _ in P.run(blocks, cfg))
+    """Read + process as `crankpress process` does (:func:`raw_runs`: the reader thread beside the chain)."""
+    return sum(1 for _ in P.run(raw_runs(open_recording(path), RAW_TOPICS), cfg))
 
 
 def agreement(peer: dict, derived: list) -> dict:

@@ -27,6 +27,7 @@ ANNOTATED_MODULES = [
     "crankpress.cli.signals",
     "crankpress.cli.tdc",
     "crankpress.cli.viewer",
+    "crankpress.background",
     "crankpress.conventions",
     "crankpress.documents",
     "crankpress.number_format",
