@@ -6,7 +6,7 @@ Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 k
 (a) reading, decompressing and decoding the raw topics (``/raw/adc``,
     ``/raw/encoder/rev``, ``/raw/encoder/deg``), in one thread;
 (b) the whole processing from the file, exactly as ``crankpress process`` does it:
-    :func:`crankpress.process.offline.process_recording` into a derived file (reading, coalescing
+    :func:`crankpress.process.offline.process_file` into a derived file (reading, coalescing
     into runs of ``COALESCE_S`` seconds, the chain, writing), once with ``overlap=False`` (one
     thread) and once overlapped (reader and writer threads beside the chain: the default).
 
@@ -37,7 +37,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process import pipeline as P
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
-from crankpress.process.offline import COALESCE_S, process_recording
+from crankpress.process.offline import COALESCE_S, process_file
 from crankpress.recording.blocks import CounterBlock
 from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
@@ -55,9 +55,10 @@ def read_only(path) -> int:
     return n
 
 
-def read_and_process(path, cal, dst, overlap: bool) -> int:
-    """What `crankpress process` runs: the one function of process/offline.py, into a derived file."""
-    summary = process_recording(path, dst, calibration=cal, progress=False, overwrite=True, overlap=overlap)
+def read_and_process(path, encoder, dst, overlap: bool) -> int:
+    """What `crankpress process FILE --encoder encoder.json` runs: the one function of process/offline.py
+    that the command calls, into a derived file."""
+    summary = process_file(path, dst, encoder=encoder, overwrite=True, overlap=overlap)
     return sum(summary.counts.values())
 
 
@@ -185,15 +186,16 @@ def main() -> None:
         cfg = P.PipelineConfig.for_recording(RecordingInfo.from_metadata(rec.metadata), calibration=cal)
         size_mb = path.stat().st_size / 1e6
 
-        dst = Path(tmp) / "processed.mcap"
+        dst, encoder = Path(tmp) / "processed.mcap", Path(tmp) / "encoder.json"
+        encoder.write_text(cal.to_json())
         # warm-up (numba compilation / cache load, file cache); (a) and (b) then run as in
         # `crankpress process`, without the whole recording held in memory beside them
         read_only(path)
-        read_and_process(path, cal, dst, overlap=False)
-        read_and_process(path, cal, dst, overlap=True)
+        read_and_process(path, encoder, dst, overlap=False)
+        read_and_process(path, encoder, dst, overlap=True)
         reads, seqs, fulls, _, cpu_seqs, cpu_fulls = paired_times(
-            lambda: read_only(path), lambda: read_and_process(path, cal, dst, overlap=False),
-            lambda: read_and_process(path, cal, dst, overlap=True), repeat=args.repeat)
+            lambda: read_only(path), lambda: read_and_process(path, encoder, dst, overlap=False),
+            lambda: read_and_process(path, encoder, dst, overlap=True), repeat=args.repeat)
         t_read, t_seq, t_full = statistics.median(reads), statistics.median(seqs), statistics.median(fulls)
         ratio = statistics.median(b / a for a, b in zip(reads, fulls))
         ratio_seq = statistics.median(b / a for a, b in zip(reads, seqs))
@@ -221,9 +223,6 @@ def main() -> None:
           f"{statistics.median(f / q for q, f in zip(seqs, fulls)):.2f}")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
-    print(f"ratio (b)/(a), median of {args.repeat} pairs: {ratio:7.2f}   "
-          f"(range {min(b / a for a, b in zip(reads, fulls)):.2f}"
-          f"..{max(b / a for a, b in zip(reads, fulls)):.2f})")
     print("stage split (s, one instrumented in-memory run over the offline runs; _cycle_outputs includes "
           "cycle_metrics_array):")
     for name in STAGES:

@@ -531,7 +531,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                  overwrite: bool = False, progress: bool = False, only_its_calibration: bool = False,
                  listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
                  say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
-                 source_sha256: str | None = None) -> ProcessSummary:
+                 source_sha256: str | None = None, overlap: bool = True) -> ProcessSummary:
     """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
     does: :func:`plan_processing` (the calibration, the engine, the TDC offset; pass ``plan`` when
     made already), then :func:`process_recording` with the stated offset checked against the fired
@@ -552,7 +552,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
                                 check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
-                                source_sha256=source_sha256, **plan.tdc_options)
+                                source_sha256=source_sha256, overlap=overlap, **plan.tdc_options)
     summary.tdc_note = plan.tdc_note
     return summary
 

@@ -176,6 +176,9 @@ def add_process(sub: argparse._SubParsersAction) -> None:
                         "the channel p_exh, else [pegging] exhaust_bar); absolute (an absolute sensor) or none (a "
                         "trace pegged already) keep the pressure as recorded; auto (default) = manifold when p_man "
                         "is recorded, else polytropic")
+    p.add_argument("--one-thread", action="store_true",
+                   help="read, process and write in one thread (default: the reading and the writing run in "
+                        "threads of their own beside the processing; the derived file is the same)")
     add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
                    help="learned tooth angles (.json) for a tooth-wheel recording (e.g. an imported CAN log); "
                         "recordings with /raw/teeth/ and no encoder topics go through the production-wheel path")
@@ -221,7 +224,7 @@ def run_process(args: argparse.Namespace) -> int:
 
         attach_combustion(listeners, engine.geometry)
     summary = process_file(args.file, out, step_deg=args.step, pegging_method=args.pegging, overwrite=args.overwrite,
-                           progress=not args.quiet, listeners=listeners, plan=plan)
+                           progress=not args.quiet, listeners=listeners, plan=plan, overlap=not args.one_thread)
     if viewer is not None:
         viewer.close()
     refusal = refuse_unusable(summary, args.file)

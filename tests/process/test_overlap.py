@@ -57,6 +57,13 @@ def test_overlapped_file_is_byte_identical_to_one_thread(raw, tmp_path, name):
     assert crankpress_threads() == []
 
 
+def test_process_one_thread_option_writes_the_same_file(raw, tmp_path, capsys):
+    assert main(["process", str(raw["encoder"]), "-o", str(tmp_path / "two.mcap"), "-q"]) == 0
+    assert main(["process", str(raw["encoder"]), "-o", str(tmp_path / "one.mcap"), "-q", "--one-thread"]) == 0
+    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "two.mcap").read_bytes()
+    assert crankpress_threads() == []
+
+
 def _chunk_offsets(path):
     from mcap.reader import make_reader
 
