@@ -165,8 +165,12 @@ class Behind(Generic[T]):
             What ``consume`` raised.
         """
         if self._thread.is_alive():
-            _put(self._queue, _DONE, self._stop)
-            self._thread.join()
+            try:
+                _put(self._queue, _DONE, self._stop)
+                self._thread.join()
+            except BaseException:  # Ctrl-C while waiting: the thread stops before the caller cleans up
+                self.cancel()
+                raise
         self._raise_failure()
 
     def cancel(self) -> None:

@@ -8,6 +8,7 @@ wheel, a CAN tooth-stream log import and an angle-domain export import, each a f
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 
@@ -72,7 +73,7 @@ def _chunk_offsets(path):
     return sorted((c.chunk_start_offset, c.chunk_length, c.compressed_size) for c in summary.chunk_indexes)
 
 
-def test_damaged_chunk_is_the_same_error_from_the_reader_thread(raw, tmp_path):
+def test_damaged_chunk_is_the_same_error_from_the_reader_thread(raw, tmp_path, capsys):
     data = bytearray(raw["encoder"].read_bytes())
     start, length, compressed = _chunk_offsets(raw["encoder"])[2]  # a chunk in the middle of the data
     payload = start + length - compressed
@@ -90,6 +91,13 @@ def test_damaged_chunk_is_the_same_error_from_the_reader_thread(raw, tmp_path):
         assert crankpress_threads() == []
     assert errors[True] == errors[False]
     assert errors[True].startswith(f"{bad}: damaged chunk at byte {start}:")
+    said = []
+    for option in ([], ["--one-thread"]):
+        capsys.readouterr()
+        status = main(["process", str(bad), "-o", str(out / "cli.mcap"), "-q", *option])
+        said.append((status, capsys.readouterr().err))
+        assert list(out.iterdir()) == [] and crankpress_threads() == []
+    assert said[0] == said[1] and said[0][0] == 2 and f"damaged chunk at byte {start}" in said[0][1]
 
 
 def test_truncated_file_is_the_same_error_in_both_modes(raw, tmp_path):
@@ -131,7 +139,7 @@ def test_ctrl_c_in_the_processing_stops_both_threads_and_removes_the_file(raw, t
     def interrupt(block):
         seen[0] += 1
         if seen[0] == 5:
-            raise KeyboardInterrupt
+            signal.raise_signal(signal.SIGINT)  # Python's handler: KeyboardInterrupt in this thread
 
     with pytest.raises(KeyboardInterrupt):
         process_recording(raw["encoder"], tmp_path / "der.mcap", progress=False, listeners=[interrupt])
