@@ -53,7 +53,7 @@ EXCLUSION_ADVICE = {
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
-READ_AHEAD_RUNS = 2
+READ_AHEAD_RUNS = 1
 
 
 @dataclass
