@@ -13,7 +13,8 @@ Records the nominal 400-cycle recording (1000 rpm 10 Nm, 4 ADC channels at 100 k
 (a), (b) sequential and (b) overlapped run in turn, so that each (b) has an (a) measured next
 to it on this noisy machine. Prints the real-time factor of each (b), the ratio (b)/(a) (the
 median of the runs' ratios) and the acceptance line (>= 150x real time, <= 1.2, of the
-overlapped (b)), the CPU time of both (b) (all threads) and the stage split of the processing
+overlapped (b)), the CPU time of both (b) (all threads, and in the processing's thread: what the wall
+time comes down to with a core free for the other threads) and the stage split of the processing
 (from a separate, instrumented run over the offline runs in memory). ``--gil`` also says how much
 of the reader's time holds the GIL: the share of its time in zstd decompression and CRC (which
 release it), and the reader's wall time in a thread beside a nogil numba busy loop against alone.
@@ -63,16 +64,19 @@ def read_and_process(path, encoder, dst, overlap: bool) -> int:
 
 
 def paired_times(*fns, repeat: int) -> tuple[list, ...]:
-    """``repeat`` wall timings of each of ``fns``, run in turn (s), and their CPU times (all threads, s)."""
+    """``repeat`` wall timings of each of ``fns``, run in turn (s), their CPU times (all threads, s) and
+    their CPU times in this thread (the processing's: the critical path when the cores are shared, s)."""
     walls: list[list] = [[] for _ in fns]
     cpus: list[list] = [[] for _ in fns]
+    mains: list[list] = [[] for _ in fns]
     for _ in range(repeat):
-        for fn, wall, cpu in zip(fns, walls, cpus):
-            c0, t0 = time.process_time(), time.perf_counter()
+        for fn, wall, cpu, main in zip(fns, walls, cpus, mains):
+            m0, c0, t0 = time.thread_time(), time.process_time(), time.perf_counter()
             fn()
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-    return (*walls, *cpus)
+            main.append(time.thread_time() - m0)
+    return (*walls, *cpus, *mains)
 
 
 def median_time(fn, repeat: int) -> float:
@@ -193,7 +197,7 @@ def main() -> None:
         read_only(path)
         read_and_process(path, encoder, dst, overlap=False)
         read_and_process(path, encoder, dst, overlap=True)
-        reads, seqs, fulls, _, cpu_seqs, cpu_fulls = paired_times(
+        reads, seqs, fulls, _, cpu_seqs, cpu_fulls, _, main_seqs, main_fulls = paired_times(
             lambda: read_only(path), lambda: read_and_process(path, encoder, dst, overlap=False),
             lambda: read_and_process(path, encoder, dst, overlap=True), repeat=args.repeat)
         t_read, t_seq, t_full = statistics.median(reads), statistics.median(seqs), statistics.median(fulls)
@@ -208,7 +212,7 @@ def main() -> None:
         t_live = median_time(lambda: list(P.run(blocks, cfg)), args.repeat)
         t_split, split = stage_split(list(coalesce(blocks, COALESCE_S)), cfg)
         no_misfire = dataclasses.replace(cfg, misfire=False)  # the misfire stage's cost, runs alternating
-        with_mf, without_mf, _, _ = paired_times(lambda: list(P.run(coalesce(blocks, COALESCE_S), cfg)),
+        with_mf, without_mf, *_ = paired_times(lambda: list(P.run(coalesce(blocks, COALESCE_S), cfg)),
                                                  lambda: list(P.run(coalesce(blocks, COALESCE_S), no_misfire)),
                                                  repeat=args.repeat)
         misfire_pct = 100.0 * statistics.median(a / b - 1.0 for a, b in zip(with_mf, without_mf))
@@ -217,6 +221,8 @@ def main() -> None:
     print(f"(a) read + decompress + decode:      {t_read:7.3f} s")
     print(f"(b) crankpress process, one thread:  {t_seq:7.3f} s   -> {duration / t_seq:6.1f}x real time   "
           f"CPU {statistics.median(cpu_seqs):.3f} s   (b)/(a) {ratio_seq:.2f}")
+    print(f"    CPU in the processing's thread: one thread {statistics.median(main_seqs):.3f} s, overlapped "
+          f"{statistics.median(main_fulls):.3f} s (the rest ran in the reader and writer threads)")
     print(f"(b) crankpress process, overlapped:  {t_full:7.3f} s   -> {duration / t_full:6.1f}x real time   "
           f"CPU {statistics.median(cpu_fulls):.3f} s   (b)/(a) {ratio:.2f}")
     print(f"    overlapped / one thread, median of {args.repeat} pairs: "
