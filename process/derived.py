@@ -35,8 +35,10 @@ _CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibratio
 _NO_CALIBRATION = {"encoder": "none (nominal 1 deg marks)", "teeth": "none (nominal pitch)",
                    "angle": "the export's crank-angle column (no crank signal)"}
 _ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json", "angle": ""}
-#: Derived blocks waiting for the writer thread of :func:`write_derived`, at most.
-WRITE_BEHIND_BLOCKS = 64
+#: Derived blocks handed to the writer thread of :func:`write_derived` at a time (one wake-up of it).
+WRITE_BATCH_BLOCKS = 32
+#: Batches waiting for the writer thread, at most (a burst of a run's cycles fits without waiting).
+WRITE_BEHIND_BATCHES = 16
 
 
 def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -147,9 +149,10 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source`` (its SHA-256
     ``source_sha256``, when the caller has it already; else read here).
 
-    With ``overlap``, the blocks are serialised, chunked and compressed in a writer thread, at most
-    :data:`WRITE_BEHIND_BLOCKS` behind the iteration of ``blocks`` (which runs the chain in the
-    calling thread); the same calls in the same order as without, so the same bytes.
+    With ``overlap``, the blocks are serialised, chunked and compressed in a writer thread, in
+    batches of :data:`WRITE_BATCH_BLOCKS`, at most :data:`WRITE_BEHIND_BATCHES` batches behind the
+    iteration of ``blocks`` (which runs the chain in the calling thread); the same calls in the same
+    order as without, so the same bytes.
 
     The file appears only when complete: it is written to an exclusive temporary file
     and renamed (:mod:`crankpress.recording.output`); an error (or Ctrl-C) while
@@ -171,6 +174,16 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
             for d in blocks:
                 out.write(d)
             return
-        with Behind(out.write, WRITE_BEHIND_BLOCKS, name="crankpress-writer") as writer:
+        def write(batch: list[Block]) -> None:
+            for d in batch:
+                out.write(d)
+
+        with Behind(write, WRITE_BEHIND_BATCHES, name="crankpress-writer") as writer:
+            batch: list[Block] = []
             for d in blocks:
-                writer.put(d)
+                batch.append(d)
+                if len(batch) == WRITE_BATCH_BLOCKS:
+                    writer.put(batch)
+                    batch = []
+            if batch:
+                writer.put(batch)
