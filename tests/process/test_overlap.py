@@ -256,3 +256,34 @@ def test_read_ahead_holds_a_bounded_number_of_runs(raw, monkeypatch):
     assert [(type(b).__name__, len(b), b.time_s) for b in [first, *rest]] == [(type(b).__name__, len(b), b.time_s)
                                                                              for b in one]
     assert crankpress_threads() == []
+
+
+@pytest.mark.slow
+def test_sigint_while_the_threads_run_ends_as_interrupted_with_nothing_left(tmp_path):
+    """``crankpress process`` signalled once its derived file is open (the reader and writer threads
+    running): one line, status 130, no file, within seconds (no thread left waiting)."""
+    import os
+    import subprocess
+    import sys
+
+    raw = tmp_path / "long.mcap"
+    record(SimTestBed(cycles=120, seed=2), raw, progress=False)
+    out = tmp_path / "out"
+    out.mkdir()
+    for _ in range(3):  # a run that finishes before the signal lands is tried again
+        proc = subprocess.Popen([sys.executable, "-m", "crankpress", "process", str(raw), "-o", str(out / "d.mcap"),
+                                 "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while proc.poll() is None and not any(out.iterdir()):
+            time.sleep(0.002)
+        t0 = time.perf_counter()
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+        if proc.returncode == 0:
+            (out / "d.mcap").unlink()
+            continue
+        assert proc.returncode == 130 and stderr.strip().splitlines()[-1] == "interrupted", stderr
+        assert "Traceback" not in stderr and list(out.iterdir()) == []
+        assert time.perf_counter() - t0 < 10.0
+        return
+    pytest.fail("the processing finished before the signal three times")
