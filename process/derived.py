@@ -174,7 +174,8 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
             for d in blocks:
                 out.write(d)
             return
-        def write(batch: list[Block]) -> None:
+
+        def write(batch: list[Block]) -> None:  # in the writer thread
             for d in batch:
                 out.write(d)
 
