@@ -263,7 +263,8 @@ def process_task(job: BatchJob) -> TaskResult:
     notes: list[str] = []
     summary = process_file(job.src, job.derived, encoder=job.encoder, tooth_calibration=job.tooth_calibration,
                            engine=job.engine, engine_override=job.engine_override, overwrite=True,
-                           only_its_calibration=True, say=notes.append, warn=notes.append, source_sha256=sha)
+                           only_its_calibration=True, say=notes.append, warn=notes.append, source_sha256=sha,
+                           overlap=False)  # one thread a task: the workers fill the cores (the same bytes)
     refusal = refuse_unusable(summary, job.src)
     if refusal is not None:
         raise BatchError(refusal.removeprefix("error: "))
