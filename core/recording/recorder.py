@@ -98,12 +98,18 @@ class Recorder:
         self._output = AtomicOutput(path, inputs=inputs, overwrite=overwrite, keep_partial_as=keep_partial_as,
                                     what=OutputKind.RECORDING)
         self.path = self._output.path
-        self._stream = open(self._output.begin(), "wb")
-        self._writer = LevelledWriter(
-            self._stream,
-            chunk_size=2**62,  # chunks are closed by time and size below
-            zstd_level=zstd_level,
-        )
+        try:  # from the temporary file's creation on, a failure (or Ctrl-C) removes it
+            self._stream = open(self._output.begin(), "wb")
+            self._writer = LevelledWriter(
+                self._stream,
+                chunk_size=2**62,  # chunks are closed by time and size below
+                zstd_level=zstd_level,
+            )
+        except BaseException:
+            if hasattr(self, "_stream"):
+                self._stream.close()
+            self._output.abort(keep=False)
+            raise
         self._chunk_ns = int(chunk_s * 1e9)
         self._max_chunk_bytes = max_chunk_bytes
         self._chunk_t0: int | None = None

@@ -275,6 +275,7 @@ def test_sigint_while_the_threads_run_ends_as_interrupted_with_nothing_left(tmp_
                                  "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while proc.poll() is None and not any(out.iterdir()):
             time.sleep(0.002)
+        time.sleep(0.15)  # past the derived file's opening and the first kernels' loading, into the processing
         t0 = time.perf_counter()
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGINT)
