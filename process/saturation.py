@@ -29,13 +29,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..recording.blocks import AnalogBlock
 from .coalesce import AnalogRun
 
 __all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "SaturationState", "adc_rails", "saturated_fraction",
-           "saturation_add", "cycle_saturation"]
+           "saturation_add", "cycle_saturation", "window_saturation"]
 
 #: Fewest consecutive equal samples at the cycle's highest sample that can be a flat top.
 FLAT_MIN_RUN = 3
@@ -64,30 +65,64 @@ def saturated_fraction(samples: np.ndarray, rails: tuple[int, int] | None) -> fl
     """Share of ``samples`` (one channel over one cycle, raw codes or float samples) at the ADC
     rail or on a flat top (module docstring); NaN for an empty window."""
     x = np.asarray(samples)
-    n = x.shape[0]
-    if not n:
-        return float("nan")
-    bad = np.zeros(n, dtype=bool)
-    if rails is not None and np.issubdtype(x.dtype, np.integer):
-        bad |= (x <= rails[0]) | (x >= rails[1])
-    xf = x.astype(np.float64)
-    finite = np.isfinite(xf)
-    if finite.sum() > FLAT_MIN_RUN:
-        top = float(np.max(xf[finite]))
-        at = xf == top
-        steps = np.abs(np.diff(xf))
-        steps = steps[np.isfinite(steps) & (steps > 0)]
-        q = float(steps.min()) if steps.size else 0.0
-        edges = np.flatnonzero(np.diff(np.concatenate(([0], at.view(np.int8), [0]))))
-        for a, b in zip(edges[::2], edges[1::2]):  # runs [a, b) at the top
-            run = b - a
-            if run < FLAT_MIN_RUN or run == n:
-                continue
-            left, right = a - run, b - 1 + run
-            drops = [top - xf[i] for i in (left, right) if 0 <= i < n and finite[i]]
-            if drops and min(drops) > FLAT_DROP_QUANTA * q:
-                bad[a:b] = True
-    return float(bad.mean())
+    use_rails = rails is not None and np.issubdtype(x.dtype, np.integer)
+    lo, hi = (float(rails[0]), float(rails[1])) if use_rails and rails is not None else (0.0, 0.0)
+    out = np.empty(1)
+    _window_fractions(np.ascontiguousarray(x, dtype=np.float64), np.zeros(1, np.int64),
+                      np.full(1, x.shape[0], np.int64), use_rails, lo, hi, out)
+    return float(out[0])
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_fractions(x, i0, i1, use_rails, lo, hi, out):
+    """The saturated share of every window ``x[i0[w]:i1[w]]`` into ``out[w]`` (the module's rule:
+    samples at or beyond the rails ``lo``/``hi`` when ``use_rails``, and flat tops); NaN when empty."""
+    for w in range(i0.shape[0]):
+        a0, a1 = i0[w], max(i1[w], i0[w])
+        n = a1 - a0
+        if n == 0:
+            out[w] = np.nan
+            continue
+        n_bad = 0
+        n_finite = 0
+        top = -np.inf
+        for i in range(a0, a1):
+            v = x[i]
+            if use_rails and (v <= lo or v >= hi):
+                n_bad += 1
+            if np.isfinite(v):
+                n_finite += 1
+                if v > top:
+                    top = v
+        if n_finite > FLAT_MIN_RUN:
+            q = np.inf
+            for i in range(a0, a1 - 1):
+                d = abs(x[i + 1] - x[i])
+                if np.isfinite(d) and d > 0.0 and d < q:
+                    q = d
+            if q == np.inf:
+                q = 0.0
+            top_at_rail = use_rails and (top <= lo or top >= hi)  # its samples are counted already
+            i = a0
+            while i < a1:
+                if x[i] != top:
+                    i += 1
+                    continue
+                b = i
+                while b < a1 and x[b] == top:
+                    b += 1
+                run = b - i
+                if run >= FLAT_MIN_RUN and run != n and not top_at_rail:
+                    n_drops = 0
+                    drop = np.inf
+                    for j in (i - run, b - 1 + run):
+                        if a0 <= j < a1 and np.isfinite(x[j]):
+                            n_drops += 1
+                            drop = min(drop, top - x[j])
+                    if n_drops and drop > FLAT_DROP_QUANTA * q:
+                        n_bad += run
+                i = b
+        out[w] = n_bad / n
 
 
 @dataclass(frozen=True)
@@ -118,6 +153,28 @@ class SaturationState:
                 parts.append(b.codes[s0 - b.first_sample:s1 - b.first_sample, b.channel_index(channel)])
         return np.concatenate(parts) if parts else np.empty(0)
 
+    def _held(self, channel: str, i0: int, i1: int, w0: np.ndarray,
+              w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.dtype] | None:
+        """The held samples ``i0 .. i1 - 1`` of ``channel`` as float64, where the held samples of each
+        window ``w0[k] .. w1[k] - 1`` start and end in them, and their dtype: the samples of
+        :meth:`samples`, when the blocks are in order, do not overlap and share a dtype (else None)."""
+        spans = [(max(i0, b.first_sample), min(i1, b.first_sample + len(b)), b) for b in self.blocks]
+        spans = [(s0, s1, b) for s0, s1, b in spans if s1 > s0]
+        if not spans:
+            empty = np.zeros(w0.shape[0], np.int64)
+            return np.empty(0), empty, empty, np.dtype(np.float64)
+        if any(a[1] > b[0] for a, b in zip(spans, spans[1:])) or len({b.codes.dtype for _, _, b in spans}) > 1:
+            return None
+        x = np.empty(sum(s1 - s0 for s0, s1, _ in spans))
+        starts, lens = np.empty(len(spans), np.int64), np.empty(len(spans), np.int64)
+        k = 0
+        for j, (s0, s1, b) in enumerate(spans):
+            x[k:k + s1 - s0] = b.codes[s0 - b.first_sample:s1 - b.first_sample, b.channel_index(channel)]
+            starts[j], lens[j], k = s0, s1 - s0, k + s1 - s0
+        p0 = np.clip(w0[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)  # held samples before w0
+        p1 = np.clip(w1[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)
+        return x, p0, p1, spans[0][2].codes.dtype
+
 
 def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun,
                    rails: tuple[int, int] | None = None) -> SaturationState:
@@ -133,8 +190,32 @@ def cycle_saturation(state: SaturationState | None, channel: str, t_start_s: flo
                      sample_rate_hz: float) -> float:
     """Saturated share of ``channel``'s samples between two times (a cycle's window), 0 when
     nothing is held or the times are not known."""
-    if state is None or not (np.isfinite(t_start_s) and np.isfinite(t_end_s) and sample_rate_hz > 0):
-        return 0.0
-    i0, i1 = int(np.ceil(t_start_s * sample_rate_hz)), int(np.floor(t_end_s * sample_rate_hz)) + 1
-    f = saturated_fraction(state.samples(channel, i0, i1), state.rails)
-    return f if f == f else 0.0
+    return float(window_saturation(state, channel, np.array([t_start_s]), np.array([t_end_s]), sample_rate_hz)[0])
+
+
+def window_saturation(state: SaturationState | None, channel: str, t_start_s: np.ndarray, t_end_s: np.ndarray,
+                      sample_rate_hz: float) -> np.ndarray:
+    """:func:`cycle_saturation` of many windows of one channel at once (one kernel call over the
+    held samples they span): the saturated share of the samples from ``t_start_s[w]`` to ``t_end_s[w]``
+    (s), 0 where nothing is held or the times are not known."""
+    t0, t1 = np.asarray(t_start_s, dtype=np.float64), np.asarray(t_end_s, dtype=np.float64)
+    out = np.zeros(t0.shape[0])
+    known = np.isfinite(t0) & np.isfinite(t1)
+    if state is None or not sample_rate_hz > 0 or not known.any():
+        return out
+    w = np.flatnonzero(known)
+    i0 = np.ceil(t0[w] * sample_rate_hz).astype(np.int64)
+    i1 = np.floor(t1[w] * sample_rate_hz).astype(np.int64) + 1
+    held = state._held(channel, int(i0.min()), int(i1.max()), i0, i1)
+    if held is None:  # blocks out of order: each window's samples on their own
+        frac = np.array([saturated_fraction(state.samples(channel, int(a), int(b)), state.rails)
+                         for a, b in zip(i0, i1)])
+        out[w] = np.where(np.isnan(frac), 0.0, frac)
+        return out
+    x, p0, p1, dtype = held
+    use_rails = state.rails is not None and np.issubdtype(dtype, np.integer)
+    lo, hi = (float(state.rails[0]), float(state.rails[1])) if use_rails and state.rails is not None else (0.0, 0.0)
+    frac = np.empty(w.shape[0])
+    _window_fractions(x, p0, p1, use_rails, lo, hi, frac)
+    out[w] = np.where(np.isnan(frac), 0.0, frac)
+    return out

@@ -7,7 +7,15 @@ import pytest
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.pipeline import PipelineConfig, run
-from crankpress.process.saturation import adc_rails, saturated_fraction
+from crankpress.process.saturation import (
+    FLAT_DROP_QUANTA,
+    FLAT_MIN_RUN,
+    SaturationState,
+    adc_rails,
+    saturated_fraction,
+    saturation_add,
+    window_saturation,
+)
 from crankpress.recording import blocks as B
 
 
@@ -96,3 +104,101 @@ def test_clipping_amplifier_below_the_rail_is_a_flat_top():
         cfg = SimConfig().replace(adc={"bits": bits}, pressure_sensor={"noise_bar": 0.0})
         ok, _ = _cycles(cfg, speed_rpm=600, load_nm=10)
         assert ok and not any(b.flags & B.CycleFlag.SATURATED for b in ok)
+
+
+def _reference_fraction(samples: np.ndarray, rails) -> float:
+    """The rule in plain NumPy, one window (the kernel :func:`saturated_fraction` runs must agree to the bit)."""
+    x = np.asarray(samples)
+    n = x.shape[0]
+    if not n:
+        return float("nan")
+    bad = np.zeros(n, dtype=bool)
+    if rails is not None and np.issubdtype(x.dtype, np.integer):
+        bad |= (x <= rails[0]) | (x >= rails[1])
+    xf = x.astype(np.float64)
+    finite = np.isfinite(xf)
+    if finite.sum() > FLAT_MIN_RUN:
+        top = float(np.max(xf[finite]))
+        at = xf == top
+        with np.errstate(invalid="ignore"):
+            steps = np.abs(np.diff(xf))
+        steps = steps[np.isfinite(steps) & (steps > 0)]
+        q = float(steps.min()) if steps.size else 0.0
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], at.view(np.int8), [0]))))
+        for a, b in zip(edges[::2], edges[1::2]):
+            run = b - a
+            if run < FLAT_MIN_RUN or run == n:
+                continue
+            drops = [top - xf[i] for i in (a - run, b - 1 + run) if 0 <= i < n and finite[i]]
+            if drops and min(drops) > FLAT_DROP_QUANTA * q:
+                bad[a:b] = True
+    return float(bad.mean())
+
+
+def _windows_of_every_kind(rng) -> list:
+    """Windows the rule must get right: clipped and quantised peaks, rails, NaN/inf, flat, tiny."""
+    p = _peak(10.0)
+    out = [np.minimum(p, c * p.max()) for c in (0.5, 0.9, 0.999)]
+    out += [np.round(np.minimum(p, 0.8 * p.max()), 3), np.full(50, 3.0), np.array([1.0, 2.0, 2.0, 2.0]),
+            np.array([]), np.array([5.0]), np.array([np.nan] * 6)]
+    codes = np.rint(p * 300.0).astype(np.int16)
+    out += [np.minimum(codes, 8191).astype(np.int16), np.maximum(codes - 9000, -8192).astype(np.int16), codes]
+    for _ in range(40):  # random clipped steps with runs of every length, NaN and inf among them
+        x = np.rint(np.cumsum(rng.normal(0.0, 3.0, rng.integers(2, 300)))).clip(-20, 20)
+        x[rng.random(x.size) < 0.02] = rng.choice([np.nan, np.inf, -np.inf])
+        out.append(x)
+        out.append(np.nan_to_num(x, nan=0.0, posinf=20.0, neginf=-20.0).astype(np.int16))
+    return out
+
+
+def test_kernel_matches_the_numpy_rule_to_the_bit():
+    rng = np.random.default_rng(3)
+    for x in _windows_of_every_kind(rng):
+        for rails in (None, (-20, 20), (-8192, 8191)):
+            want, got = _reference_fraction(x, rails), saturated_fraction(x, rails)
+            assert (want == got) or (want != want and got != got), (x, rails, want, got)
+
+
+def _state(codes: np.ndarray, cuts: list, rails, drop: int | None = None, again: int | None = None) -> SaturationState:
+    """A state holding ``codes`` (n, 2) as blocks cut at ``cuts`` (block ``drop`` left out: a gap; block
+    ``again`` added twice: blocks that overlap)."""
+    ch = tuple(B.AnalogChannel(name, "bar", 1.0, 0.0, 1.0, 0.0) for name in ("p1", "p2"))
+    state = None
+    edges = [0, *cuts, codes.shape[0]]
+    for k, (a, b) in enumerate(zip(edges, edges[1:])):
+        if k != drop:
+            state = saturation_add(state, B.AnalogBlock(ch, 1000.0, a, codes[a:b], a / 1000.0), rails)
+        if k == again:
+            state = saturation_add(state, B.AnalogBlock(ch, 1000.0, a, codes[a:b], a / 1000.0), rails)
+    return state
+
+
+def test_windows_at_once_match_each_window_alone_however_the_blocks_are_cut():
+    """window_saturation over blocks cut in three ways, with a missing block, with a block held twice,
+    against the rule on each window's held samples (SaturationState.samples): the same shares to the bit."""
+    rng = np.random.default_rng(5)
+    codes = np.rint(np.cumsum(rng.normal(0.0, 40.0, (6000, 2)), axis=0)).clip(-2000, 2000).astype(np.int16)
+    t0 = np.sort(rng.uniform(-0.5, 5.5, 60))
+    t1 = t0 + rng.uniform(-0.01, 0.8, 60)
+    t0[3], t1[7] = np.nan, np.inf  # not known: 0
+    rails = (-2000, 2000)
+    want = None
+    for cuts, drop, again in (([1000, 2000, 3000, 4000, 5000], None, None), ([1], None, None),
+                              ([777, 2500, 2501, 5999], None, None), ([1000, 2000, 3000], 2, None),
+                              ([1000, 2000, 3000], None, 1)):
+        state = _state(codes, cuts, rails, drop, again)
+        got = window_saturation(state, "p2", t0, t1, 1000.0)
+        ref = np.array([cycle_reference(state, a, b) for a, b in zip(t0, t1)])
+        assert np.array_equal(got, ref)
+        assert got.max() > 0.0  # the windows do reach the rails
+        if drop is None and again is None:
+            want = got if want is None else want
+            assert np.array_equal(got, want)  # chunk-size invariant
+
+
+def cycle_reference(state: SaturationState, t_start_s: float, t_end_s: float) -> float:
+    if not (np.isfinite(t_start_s) and np.isfinite(t_end_s)):
+        return 0.0
+    f = _reference_fraction(state.samples("p2", int(np.ceil(t_start_s * 1000.0)),
+                                          int(np.floor(t_end_s * 1000.0)) + 1), state.rails)
+    return f if f == f else 0.0
