@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..recording.blocks import CycleFlag
-from .pegging import knot_departure_bar
+from .pegging import knot_departures_bar
 
 if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
@@ -29,33 +29,67 @@ COV_ABSURD_PERCENT = 100.0
 
 
 def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: bool,
-                peg_drift_bar: float | None = None) -> list[int]:
+                peg_drift_bar: float | None = None, departures_bar: np.ndarray | None = None) -> list[int]:
     """The :class:`CycleFlag` bits of every cylinder cycle (its fine trace, -360..360 deg local).
 
     ``PMAX_AT_PEGGING``: the highest sample of the Pmax search window is at or below the
     pressure at intake BDC (-180 deg), or not above 0 bar. ``PMAX_AT_EDGE``: that sample is
     the first or the last of the window. ``TDC_UNKNOWN``: ``tdc_known`` is False.
     ``PEGGING_DRIFT``: the cycle's knot departs from the line through its neighbours' by more
-    than ``peg_drift_bar`` (:func:`~crankpress.process.pegging.knot_departure_bar`; None: not checked).
+    than ``peg_drift_bar`` (:func:`~crankpress.process.pegging.knot_departure_bar`, or the cycles'
+    ``departures_bar`` when given; None: not checked). Cycles that share their grid (a run of one
+    cylinder's cycles) are taken together.
     """
     lo, hi = config.pmax_search_deg
-    out = []
-    for cc in ccs:
-        th, p = cc.theta_local_deg, cc.p_bar
-        flags = CycleFlag(0) if tdc_known else CycleFlag.TDC_UNKNOWN
-        if peg_drift_bar is not None and abs(knot_departure_bar(cc.offset_bar)) > peg_drift_bar:
-            flags |= CycleFlag.PEGGING_DRIFT
+    out = np.full(len(ccs), 0 if tdc_known else int(CycleFlag.TDC_UNKNOWN), dtype=np.int64)
+    if not ccs:
+        return []
+    if peg_drift_bar is not None:
+        dep = departures_bar if departures_bar is not None else knot_departures_bar(
+            np.array([cc.offset_bar for cc in ccs]))
+        out[np.abs(dep) > peg_drift_bar] |= int(CycleFlag.PEGGING_DRIFT)
+    k = 0
+    while k < len(ccs):
+        th = ccs[k].theta_local_deg
+        m = k + 1
+        while m < len(ccs) and ccs[m].theta_local_deg is th:
+            m += 1
         win = np.flatnonzero((th >= lo - 1e-9) & (th <= hi + 1e-9))
         if win.size:
-            seg = p[win]
-            j = int(np.nanargmax(seg)) if np.isfinite(seg).any() else -1
-            p_bdc = float(np.interp(-180.0, th, p))
-            if j < 0 or not seg[j] > max(p_bdc, 0.0):
-                flags |= CycleFlag.PMAX_AT_PEGGING
-            if j in (0, win.size - 1):
-                flags |= CycleFlag.PMAX_AT_EDGE
-        out.append(int(flags))
-    return out
+            group = ccs[k:m]
+            w0, w1 = int(win[0]), int(win[-1]) + 1
+            seg = (np.array([cc.p_bar[w0:w1] for cc in group]) if w1 - w0 == win.size
+                   else np.array([cc.p_bar[win] for cc in group]))
+            j = np.where(np.isnan(seg), -np.inf, seg).argmax(axis=1)  # np.nanargmax
+            j[~np.isfinite(seg).any(axis=1)] = -1
+            top = seg[np.arange(len(group)), j]
+            p_bdc = _interp_rows(-180.0, th, group)
+            with np.errstate(invalid="ignore"):
+                at_pegging = (j < 0) | ~(top > np.maximum(p_bdc, 0.0))
+            out[k:m][at_pegging] |= int(CycleFlag.PMAX_AT_PEGGING)
+            out[k:m][(j == 0) | (j == win.size - 1)] |= int(CycleFlag.PMAX_AT_EDGE)
+        k = m
+    return out.tolist()
+
+
+def _interp_rows(x: float, xp: np.ndarray, ccs: Sequence[CylinderCycle]) -> np.ndarray:
+    """``np.interp(x, xp, cc.p_bar)`` of every cycle, by NumPy's own arithmetic (to the bit)."""
+    n = xp.shape[0]
+    if n < 2 or not xp[0] <= x < xp[-1]:
+        return np.array([np.interp(x, xp, cc.p_bar) for cc in ccs])
+    j = int(np.searchsorted(xp, x, side="right")) - 1
+    f = np.array([cc.p_bar[j:j + 2] for cc in ccs])
+    if x == xp[j]:
+        return f[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (f[:, 1] - f[:, 0]) / (xp[j + 1] - xp[j])
+        res = slope * (x - xp[j]) + f[:, 0]
+        nan = np.isnan(res)
+        if nan.any():  # NumPy tries the other end, then a flat pair
+            res[nan] = slope[nan] * (x - xp[j + 1]) + f[nan, 1]
+            flat = np.isnan(res) & (f[:, 0] == f[:, 1])
+            res[flat] = f[flat, 0]
+    return res
 
 
 def flag_counts(flags: Sequence[int]) -> dict[CycleFlag, int]:

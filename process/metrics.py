@@ -930,7 +930,7 @@ def combustion_classes(figures: np.ndarray, cylinders: Sequence[int], reference:
         if ratio != ratio:
             continue
         seen = last.setdefault(int(cyl), [])
-        ref = float(np.median(seen)) if len(seen) >= 4 else max(seen, default=np.nan)
+        ref = _median(seen) if len(seen) >= 4 else max(seen, default=np.nan)
         if ratio < cfg.misfire_heat_ratio or ratio < cfg.misfire_share * ref:
             out[k] = CombustionClass.MISFIRE
             continue
@@ -938,6 +938,14 @@ def combustion_classes(figures: np.ndarray, cylinders: Sequence[int], reference:
         seen.append(ratio)
         del seen[:-cfg.combustion_reference_cycles]
     return out, tuple((c, tuple(r)) for c, r in sorted(last.items()))
+
+
+def _median(values: list) -> float:
+    """``np.median`` of a short list of numbers without NaN, in Python (the same value: the middle one,
+    or the two middle ones' sum halved)."""
+    s = sorted(values)
+    h = len(s) // 2
+    return s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0
 
 
 #: Per-grid constants of the metrics kernels (volume table, window indices), by

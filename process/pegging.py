@@ -169,7 +169,13 @@ def knot_departure_bar(offset_bar: np.ndarray) -> float:
     ``-+step / 2`` to the cycles on either side, a thermal shock that reaches one knot more
     than its neighbours' its difference.
     """
-    return float(offset_bar[1] - 0.5 * (offset_bar[0] + offset_bar[2]))
+    return float(knot_departures_bar(np.asarray(offset_bar)[None])[0])
+
+
+def knot_departures_bar(offsets_bar: np.ndarray) -> np.ndarray:
+    """:func:`knot_departure_bar` of many cylinder cycles: ``offsets_bar`` (n, 3), one ``offset_bar`` a row."""
+    o = np.asarray(offsets_bar, dtype=np.float64)
+    return o[:, 1] - 0.5 * (o[:, 0] + o[:, 2])
 
 
 def knot_deg(state: CyclesState, c: int, k: int) -> float:

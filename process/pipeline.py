@@ -61,7 +61,7 @@ from .kinematics import CrankGrid, KinematicsState, kinematics_flush, kinematics
 from .knock import KNOCK_FIGURES, knock_array
 from .metrics import COMBUSTION_FIELDS, FIGURES, MetricsConfig, combustion_classes, cycle_metrics_array
 from .misfire import MisfireConfig, MisfireState, misfire_flush, misfire_init, misfire_step
-from .pegging import knot_departure_bar
+from .pegging import knot_departures_bar
 from .pressure import PressureConfig, PressureOut, PressureState, pressure_init, pressure_step
 from .revolutions import Revolutions, RevolutionState, revolutions_flush, revolutions_step
 from .saturation import SaturationState, adc_rails, saturation_add, window_saturation
@@ -514,7 +514,9 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
         out.append(B.MergedPressure(ec.cycle, float(ec.theta_deg[0]), cfg.step_deg, ec.p_bar, t0))
     ccs = cyc_out.cylinder_cycles
     peg_drift_bar = (state.cycles.config if state.cycles is not None else cfg.cycles_config()).peg_drift_bar
-    flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None, peg_drift_bar)
+    departures = knot_departures_bar(np.array([cc.offset_bar for cc in ccs])) if ccs else np.zeros(0)
+    flags = cycle_flags(ccs, cfg.metrics or MetricsConfig(), cfg.tdc_offset_deg is not None, peg_drift_bar,
+                        departures)
     # columns (metrics.FIGURES): pmax, theta_pmax, imep net, imep gross, pmep, mfb10, mfb50, mfb90, pmax sample (, heat)
     fs = state.pressure.sample_rate_hz if state.pressure is not None else 0.0
     sample_step, last_tdc = _sample_step_deg(ccs, state.last_tdc, fs)
@@ -525,7 +527,7 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
     knock = knock_array(ccs, cfg.geometry, None, cyc_out.fine_runs, fs).tolist()
     sat, channel = state.saturation, dict(zip(cfg.cycles_config().indicated, cfg.pressure_config().cylinder_channels))
     saturation = _saturation(sat, ccs, channel, fs)
-    for cc, m, fl, cls, kn, clipped in zip(ccs, figures, flags, classes, knock, saturation):
+    for cc, m, fl, cls, kn, clipped, dep in zip(ccs, figures, flags, classes, knock, saturation, departures.tolist()):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
@@ -534,7 +536,7 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
                                   saturation_fraction=clipped,
                                   **{f: m[k] for f, k in zip(COMBUSTION_FIELDS, k_comb)},
                                   combustion=int(cls), peg_offset_bar=float(cc.offset_bar[1]),
-                                  peg_departure_bar=knot_departure_bar(cc.offset_bar),
+                                  peg_departure_bar=dep,
                                   **dict(zip(KNOCK_FIGURES, kn))))
     if sat is not None and ccs and fs > 0:  # a later window starts after the latest start of these
         latest = max(cc.t_start_s for cc in ccs)
