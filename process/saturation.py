@@ -65,64 +65,153 @@ def saturated_fraction(samples: np.ndarray, rails: tuple[int, int] | None) -> fl
     """Share of ``samples`` (one channel over one cycle, raw codes or float samples) at the ADC
     rail or on a flat top (module docstring); NaN for an empty window."""
     x = np.asarray(samples)
-    use_rails = rails is not None and np.issubdtype(x.dtype, np.integer)
-    lo, hi = (float(rails[0]), float(rails[1])) if use_rails and rails is not None else (0.0, 0.0)
     out = np.empty(1)
-    _window_fractions(np.ascontiguousarray(x, dtype=np.float64), np.zeros(1, np.int64),
-                      np.full(1, x.shape[0], np.int64), use_rails, lo, hi, out)
+    _fractions(x, np.zeros(1, np.int64), np.full(1, x.shape[0], np.int64), rails, out)
     return float(out[0])
 
 
+def _fractions(x: np.ndarray, i0: np.ndarray, i1: np.ndarray, rails: tuple[int, int] | None, out: np.ndarray) -> None:
+    """The saturated share of every window ``x[i0[w]:i1[w]]`` into ``out`` (NaN for an empty one): integer
+    codes by :func:`_code_fractions` (with ``rails``), any other samples as float64 by :func:`_float_fractions`."""
+    if np.issubdtype(x.dtype, np.integer):
+        lo, hi = rails if rails is not None else (0, 0)
+        _code_fractions(np.ascontiguousarray(x), i0, i1, rails is not None, int(lo), int(hi), out)
+    else:
+        _float_fractions(np.ascontiguousarray(x, dtype=np.float64), i0, i1, out)
+
+
 @numba.njit(cache=True, nogil=True)
-def _window_fractions(x, i0, i1, use_rails, lo, hi, out):
-    """The saturated share of every window ``x[i0[w]:i1[w]]`` into ``out[w]`` (the module's rule:
-    samples at or beyond the rails ``lo``/``hi`` when ``use_rails``, and flat tops); NaN when empty."""
+def _code_fractions(x, i0, i1, use_rails, lo, hi, out):
+    """:func:`_fractions` of integer codes: the codes at or beyond the rails ``lo``/``hi`` (when
+    ``use_rails``) and the flat tops. Loops over whole codes (every sample is finite) that vectorise;
+    only a window with three samples at its top is searched for runs."""
     for w in range(i0.shape[0]):
-        a0, a1 = i0[w], max(i1[w], i0[w])
-        n = a1 - a0
+        xw = x[i0[w]:max(i1[w], i0[w])]
+        n = xw.shape[0]
         if n == 0:
             out[w] = np.nan
             continue
         n_bad = 0
+        if use_rails:
+            for i in range(n):
+                n_bad += (xw[i] <= lo) | (xw[i] >= hi)
+        top = xw[0]
+        for i in range(n):
+            top = max(top, xw[i])
+        if n > FLAT_MIN_RUN and not (use_rails and (top <= lo or top >= hi)):  # at the rail: counted already
+            n_top = 0
+            for i in range(n):
+                n_top += xw[i] == top
+            if n_top >= FLAT_MIN_RUN:
+                n_bad += _flat_top_samples(xw, top, True)
+        out[w] = n_bad / n
+
+
+@numba.njit(cache=True, nogil=True)
+def _float_fractions(x, i0, i1, out):
+    """:func:`_fractions` of float samples (no rails: only the flat tops; NaN and inf are not samples
+    of the top). One pass finds the top and how often it occurs."""
+    for w in range(i0.shape[0]):
+        xw = x[i0[w]:max(i1[w], i0[w])]
+        n = xw.shape[0]
+        if n == 0:
+            out[w] = np.nan
+            continue
         n_finite = 0
+        n_top = 0
         top = -np.inf
-        for i in range(a0, a1):
-            v = x[i]
-            if use_rails and (v <= lo or v >= hi):
-                n_bad += 1
+        for i in range(n):
+            v = xw[i]
             if np.isfinite(v):
                 n_finite += 1
-                if v > top:
+                if v >= top:
+                    n_top = n_top + 1 if v == top else 1
                     top = v
-        if n_finite > FLAT_MIN_RUN:
-            q = np.inf
-            for i in range(a0, a1 - 1):
-                d = abs(x[i + 1] - x[i])
-                if np.isfinite(d) and d > 0.0 and d < q:
-                    q = d
-            if q == np.inf:
-                q = 0.0
-            top_at_rail = use_rails and (top <= lo or top >= hi)  # its samples are counted already
-            i = a0
-            while i < a1:
-                if x[i] != top:
-                    i += 1
-                    continue
-                b = i
-                while b < a1 and x[b] == top:
-                    b += 1
-                run = b - i
-                if run >= FLAT_MIN_RUN and run != n and not top_at_rail:
-                    n_drops = 0
-                    drop = np.inf
-                    for j in (i - run, b - 1 + run):
-                        if a0 <= j < a1 and np.isfinite(x[j]):
-                            n_drops += 1
-                            drop = min(drop, top - x[j])
-                    if n_drops and drop > FLAT_DROP_QUANTA * q:
-                        n_bad += run
-                i = b
+        n_bad = 0
+        if n_finite > FLAT_MIN_RUN and n_top >= FLAT_MIN_RUN:
+            n_bad = _flat_top_samples(xw, top, False)
         out[w] = n_bad / n
+
+
+@numba.njit(cache=True, nogil=True)
+def _flat_top_samples(x, top, codes):
+    """How many samples of the window ``x`` lie on flat tops at ``top`` (its highest finite sample): runs
+    of at least :data:`FLAT_MIN_RUN`, not the whole window, from which the trace falls on both sides
+    (those inside the window and finite) by more than :data:`FLAT_DROP_QUANTA` quanta one run length
+    beyond its ends. ``codes``: whole codes (the quantum is found at 1)."""
+    n = x.shape[0]
+    n_bad = 0
+    q = -1.0  # found when a run needs it
+    i, end = _first_at(x, top), _last_at(x, top) + 1  # the runs lie between
+    while i < end:
+        if x[i] != top:
+            i += 1
+            continue
+        b = i
+        while b < end and x[b] == top:
+            b += 1
+        run = b - i
+        if run >= FLAT_MIN_RUN and run != n:
+            n_drops = 0
+            drop = np.inf
+            for j in (i - run, b - 1 + run):
+                if 0 <= j < n and np.isfinite(x[j]):
+                    n_drops += 1
+                    drop = min(drop, float(top) - float(x[j]))
+            if n_drops and q < 0.0:
+                q = _quantum(x, codes)
+            if n_drops and drop > FLAT_DROP_QUANTA * q:
+                n_bad += run
+        i = b
+    return n_bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_at(x, value):
+    """Index of the first sample of ``x`` equal to ``value`` (its length if none), 32 at a time."""
+    n = x.shape[0]
+    i = 0
+    while i + 32 <= n:
+        hit = False
+        for k in range(32):
+            hit |= x[i + k] == value
+        if hit:
+            break
+        i += 32
+    while i < n and x[i] != value:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _last_at(x, value):
+    """Index of the last sample of ``x`` equal to ``value`` (-1 if none), 32 at a time."""
+    i = x.shape[0]
+    while i >= 32:
+        hit = False
+        for k in range(32):
+            hit |= x[i - 32 + k] == value
+        if hit:
+            break
+        i -= 32
+    i -= 1
+    while i >= 0 and x[i] != value:
+        i -= 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _quantum(x, codes):
+    """The smallest finite step above 0 between consecutive samples of ``x``, 0 without one
+    (``codes``: whole codes, none is smaller than 1)."""
+    q = np.inf
+    for i in range(x.shape[0] - 1):
+        d = abs(float(x[i + 1]) - float(x[i]))
+        if np.isfinite(d) and d > 0.0 and d < q:
+            q = d
+            if codes and q == 1.0:
+                break
+    return q if q < np.inf else 0.0
 
 
 @dataclass(frozen=True)
@@ -154,18 +243,18 @@ class SaturationState:
         return np.concatenate(parts) if parts else np.empty(0)
 
     def _held(self, channel: str, i0: int, i1: int, w0: np.ndarray,
-              w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.dtype] | None:
-        """The held samples ``i0 .. i1 - 1`` of ``channel`` as float64, where the held samples of each
-        window ``w0[k] .. w1[k] - 1`` start and end in them, and their dtype: the samples of
-        :meth:`samples`, when the blocks are in order, do not overlap and share a dtype (else None)."""
+              w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The held samples ``i0 .. i1 - 1`` of ``channel`` and where the held samples of each window
+        ``w0[k] .. w1[k] - 1`` start and end in them: the samples of :meth:`samples`, when the blocks
+        are in order, do not overlap and share a dtype (else None)."""
         spans = [(max(i0, b.first_sample), min(i1, b.first_sample + len(b)), b) for b in self.blocks]
         spans = [(s0, s1, b) for s0, s1, b in spans if s1 > s0]
         if not spans:
             empty = np.zeros(w0.shape[0], np.int64)
-            return np.empty(0), empty, empty, np.dtype(np.float64)
+            return np.empty(0), empty, empty
         if any(a[1] > b[0] for a, b in zip(spans, spans[1:])) or len({b.codes.dtype for _, _, b in spans}) > 1:
             return None
-        x = np.empty(sum(s1 - s0 for s0, s1, _ in spans))
+        x = np.empty(sum(s1 - s0 for s0, s1, _ in spans), spans[0][2].codes.dtype)
         starts, lens = np.empty(len(spans), np.int64), np.empty(len(spans), np.int64)
         k = 0
         for j, (s0, s1, b) in enumerate(spans):
@@ -173,7 +262,7 @@ class SaturationState:
             starts[j], lens[j], k = s0, s1 - s0, k + s1 - s0
         p0 = np.clip(w0[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)  # held samples before w0
         p1 = np.clip(w1[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)
-        return x, p0, p1, spans[0][2].codes.dtype
+        return x, p0, p1
 
 
 def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun,
@@ -212,10 +301,8 @@ def window_saturation(state: SaturationState | None, channel: str, t_start_s: np
                          for a, b in zip(i0, i1)])
         out[w] = np.where(np.isnan(frac), 0.0, frac)
         return out
-    x, p0, p1, dtype = held
-    use_rails = state.rails is not None and np.issubdtype(dtype, np.integer)
-    lo, hi = (float(state.rails[0]), float(state.rails[1])) if use_rails and state.rails is not None else (0.0, 0.0)
+    x, p0, p1 = held
     frac = np.empty(w.shape[0])
-    _window_fractions(x, p0, p1, use_rails, lo, hi, frac)
+    _fractions(x, p0, p1, state.rails, frac)
     out[w] = np.where(np.isnan(frac), 0.0, frac)
     return out
