@@ -481,31 +481,51 @@ def _add_revolutions(state: PressureState, revs: Revolutions) -> PressureState:
     return evolve(state, node_theta=theta, node_t=t, last_rev=last, pending=tuple(pending))
 
 
+#: Fine grid points whose times :func:`_fine_kernel` computes at a time: it stops at the first chunk
+#: the samples do not cover (the nodes may run far ahead of the samples, e.g. a tooth wheel's).
+_FINE_CHUNK = 4096
+
+
 @numba.njit(cache=True)
 def _fine_kernel(th, tn, j0, j1, step, fs, samples, first, col0, t_out, vals_out, scale, offset):
     """Fine grid points ``j0 .. j1 - 1`` into columns ``col0 ..`` of ``t_out`` (cap,) and
     the channel-major ``vals_out`` (n_ch, cap).
 
-    Time of each grid angle by :func:`_lagrange4_grid` through the nodes, then the samples
+    Time of each grid angle by :func:`_lagrange4_grid` through the nodes (:data:`_FINE_CHUNK` points
+    at a time, no further than the samples reach), then the samples
     by the 4-point Lagrange cubic through the raw codes, scaled ``* scale + offset`` per
     channel (the cubic reproduces a linear map), for as many leading points as the
     samples cover. Returns their number, or -1 when the first point needs samples before
-    ``first``. Columns past the returned count may have been written (times only).
+    ``first`` (then with the times of all points). Columns past the returned count may have
+    been written (times only).
     """
     nq = j1 - j0
     t = t_out[col0:col0 + nq]
-    _lagrange4_grid(th, tn, j0, step, t)
     n = samples.shape[0]
     m = 0
-    for j in range(nq):
-        f = math.floor(t[j] * fs)
-        if f < first + 1:
-            if j == 0:
-                return -1
+    i_node = 1  # the stencil of the chunk's first point: the nodes from i_node - 1 on are enough
+    covered, before = True, False
+    for c0 in range(0, nq, _FINE_CHUNK):  # the times a chunk at a time, until the samples end
+        c1 = min(c0 + _FINE_CHUNK, nq)
+        while i_node < th.shape[0] - 3 and th[i_node + 1] <= (j0 + c0) * step:
+            i_node += 1
+        _lagrange4_grid(th[i_node - 1:], tn[i_node - 1:], j0 + c0, step, t[c0:c1])
+        if before:  # every time (the caller looks for the first point the samples cover)
+            continue
+        for j in range(c0, c1):
+            f = math.floor(t[j] * fs)
+            if f < first + 1:
+                before = j == 0
+                covered = False
+                break
+            if f > first + n - 3:
+                covered = False
+                break
+            m += 1
+        if not covered and not before:
             break
-        if f > first + n - 3:
-            break
-        m += 1
+    if before:
+        return -1
     if samples.shape[1] == 4:
         _interp_codes4(samples, first, t[:m], fs, scale, offset, vals_out, col0)
     else:

@@ -194,6 +194,32 @@ def test_fine_kernel_matches_numpy_reference():
     assert fine_reference(th, tn, j0, j1, 0.1, fs, samples, 16000) == -1
 
 
+def test_fine_kernel_with_nodes_far_ahead_of_the_samples():
+    """A tooth wheel's nodes can run many revolutions ahead of the samples: the kernel computes the
+    times only as far as the samples reach, the same points and times to the bit, and with the samples
+    starting too late (-1) still the times of every point, which the caller searches."""
+    from crankpress.process.interp import lagrange4
+    from crankpress.process.pressure import _FINE_CHUNK, _fine_kernel
+    rng = np.random.default_rng(11)
+    th = np.arange(0, 36000, 6.0) + rng.uniform(-0.05, 0.05, 6000)  # 100 revolutions of a 60-tooth wheel
+    tn = th / 6000.0 * (1 + 1e-3 * np.sin(th / 57.0))
+    fs, first = 1e5, 40
+    samples = rng.integers(-2**15, 2**15, (30000, 4)).astype(np.int16)  # 0.3 s: 5 of the 100 revolutions
+    scale, offset = np.ones(4), np.zeros(4)
+    j0, j1 = 70, 359000
+    all_t = lagrange4(th, tn, np.arange(j0, j1) * 0.1)
+    t, vals = np.zeros(j1 - j0), np.zeros((4, j1 - j0))
+    m = _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, first, 0, t, vals, scale, offset)
+    rt, rv = fine_reference(th, tn, j0, j1, 0.1, fs, samples, first, scale, offset)
+    assert _FINE_CHUNK < m == rt.shape[0] < (j1 - j0) // 10
+    np.testing.assert_array_equal(t[:m], all_t[:m])
+    np.testing.assert_allclose(vals[:, :m].T, rv, rtol=0, atol=1e-12)
+    assert not t[m + 2 * _FINE_CHUNK:].any()  # the times of the chunks past the samples: not computed
+    t = np.zeros(j1 - j0)
+    assert _fine_kernel(th, tn, j0, j1, 0.1, fs, samples, 16000, 0, t, np.zeros((4, j1 - j0)), scale, offset) == -1
+    np.testing.assert_array_equal(t, all_t)
+
+
 def test_put_rows_matches_numpy():
     from crankpress.process.cycle_store import _put_rows
     rng = np.random.default_rng(11)
