@@ -488,23 +488,6 @@ def _sample_step_deg(ccs: Sequence, last_tdc: tuple, sample_rate_hz: float) -> t
     return (step if ccs else None), tuple((c, *v) for c, v in sorted(last.items()))
 
 
-def _saturation(sat: SaturationState | None, ccs: Sequence, channel: dict, fs: float) -> list[float]:
-    """The saturated share of every cylinder cycle's raw samples (:func:`.saturation.window_saturation`,
-    one call per channel)."""
-    out = [0.0] * len(ccs)
-    if sat is None or not ccs:
-        return out
-    by_channel: dict[str, list[int]] = {}
-    for j, cc in enumerate(ccs):
-        by_channel.setdefault(channel[cc.cylinder], []).append(j)
-    for ch, js in by_channel.items():
-        frac = window_saturation(sat, ch, np.array([ccs[j].t_start_s for j in js]),
-                                 np.array([ccs[j].t_end_s for j in js]), fs).tolist()
-        for j, f in zip(js, frac):
-            out[j] = f
-    return out
-
-
 def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> PipelineState:
     """The derived blocks of a cycles step into ``out``; the state with the cycles' firing TDCs."""
     cfg = state.config
@@ -526,7 +509,8 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
     k_comb = [FIGURES.index(f) for f in COMBUSTION_FIELDS]
     knock = knock_array(ccs, cfg.geometry, None, cyc_out.fine_runs, fs).tolist()
     sat, channel = state.saturation, dict(zip(cfg.cycles_config().indicated, cfg.pressure_config().cylinder_channels))
-    saturation = _saturation(sat, ccs, channel, fs)
+    saturation = window_saturation(sat, [channel[cc.cylinder] for cc in ccs], np.array([cc.t_start_s for cc in ccs]),
+                                   np.array([cc.t_end_s for cc in ccs]), fs).tolist()
     for cc, m, fl, cls, kn, clipped, dep in zip(ccs, figures, flags, classes, knock, saturation, departures.tolist()):
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],

@@ -27,6 +27,7 @@ trace (the cubic resampling overshoots at the corners of a flat top):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba
@@ -242,27 +243,30 @@ class SaturationState:
                 parts.append(b.codes[s0 - b.first_sample:s1 - b.first_sample, b.channel_index(channel)])
         return np.concatenate(parts) if parts else np.empty(0)
 
-    def _held(self, channel: str, i0: int, i1: int, w0: np.ndarray,
-              w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The held samples ``i0 .. i1 - 1`` of ``channel`` and where the held samples of each window
-        ``w0[k] .. w1[k] - 1`` start and end in them: the samples of :meth:`samples`, when the blocks
-        are in order, do not overlap and share a dtype (else None)."""
+    def _held(self, channels: Sequence[str], i0: int, i1: int, w0: np.ndarray,
+              w1: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray] | None:
+        """The held samples ``i0 .. i1 - 1`` of each of ``channels`` (by name) and where the held samples
+        of each window ``w0[k] .. w1[k] - 1`` start and end in them: the samples of :meth:`samples`, when
+        the blocks are in order, do not overlap and share a dtype (else None)."""
         spans = [(max(i0, b.first_sample), min(i1, b.first_sample + len(b)), b) for b in self.blocks]
         spans = [(s0, s1, b) for s0, s1, b in spans if s1 > s0]
         if not spans:
             empty = np.zeros(w0.shape[0], np.int64)
-            return np.empty(0), empty, empty
+            return {ch: np.empty(0) for ch in channels}, empty, empty
         if any(a[1] > b[0] for a, b in zip(spans, spans[1:])) or len({b.codes.dtype for _, _, b in spans}) > 1:
             return None
-        x = np.empty(sum(s1 - s0 for s0, s1, _ in spans), spans[0][2].codes.dtype)
+        n = sum(s1 - s0 for s0, s1, _ in spans)
+        xs = {ch: np.empty(n, spans[0][2].codes.dtype) for ch in channels}
         starts, lens = np.empty(len(spans), np.int64), np.empty(len(spans), np.int64)
         k = 0
         for j, (s0, s1, b) in enumerate(spans):
-            x[k:k + s1 - s0] = b.codes[s0 - b.first_sample:s1 - b.first_sample, b.channel_index(channel)]
+            rows = b.codes[s0 - b.first_sample:s1 - b.first_sample]
+            for ch, x in xs.items():
+                x[k:k + s1 - s0] = rows[:, b.channel_index(ch)]
             starts[j], lens[j], k = s0, s1 - s0, k + s1 - s0
         p0 = np.clip(w0[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)  # held samples before w0
         p1 = np.clip(w1[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)
-        return x, p0, p1
+        return xs, p0, p1
 
 
 def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun,
@@ -282,27 +286,31 @@ def cycle_saturation(state: SaturationState | None, channel: str, t_start_s: flo
     return float(window_saturation(state, channel, np.array([t_start_s]), np.array([t_end_s]), sample_rate_hz)[0])
 
 
-def window_saturation(state: SaturationState | None, channel: str, t_start_s: np.ndarray, t_end_s: np.ndarray,
-                      sample_rate_hz: float) -> np.ndarray:
-    """:func:`cycle_saturation` of many windows of one channel at once (one kernel call over the
-    held samples they span): the saturated share of the samples from ``t_start_s[w]`` to ``t_end_s[w]``
-    (s), 0 where nothing is held or the times are not known."""
+def window_saturation(state: SaturationState | None, channel: str | Sequence[str], t_start_s: np.ndarray,
+                      t_end_s: np.ndarray, sample_rate_hz: float) -> np.ndarray:
+    """:func:`cycle_saturation` of many windows at once (one pass over the held blocks, one kernel call
+    per channel): the saturated share of ``channel``'s samples (or of ``channel[w]``'s, one name per
+    window) from ``t_start_s[w]`` to ``t_end_s[w]`` (s), 0 where nothing is held or the times are not known."""
     t0, t1 = np.asarray(t_start_s, dtype=np.float64), np.asarray(t_end_s, dtype=np.float64)
     out = np.zeros(t0.shape[0])
     known = np.isfinite(t0) & np.isfinite(t1)
     if state is None or not sample_rate_hz > 0 or not known.any():
         return out
     w = np.flatnonzero(known)
+    names = [channel] * t0.shape[0] if isinstance(channel, str) else list(channel)
     i0 = np.ceil(t0[w] * sample_rate_hz).astype(np.int64)
     i1 = np.floor(t1[w] * sample_rate_hz).astype(np.int64) + 1
-    held = state._held(channel, int(i0.min()), int(i1.max()), i0, i1)
+    held = state._held(sorted({names[k] for k in w}), int(i0.min()), int(i1.max()), i0, i1)
     if held is None:  # blocks out of order: each window's samples on their own
-        frac = np.array([saturated_fraction(state.samples(channel, int(a), int(b)), state.rails)
-                         for a, b in zip(i0, i1)])
-        out[w] = np.where(np.isnan(frac), 0.0, frac)
-        return out
-    x, p0, p1 = held
-    frac = np.empty(w.shape[0])
-    _fractions(x, p0, p1, state.rails, frac)
+        frac = np.array([saturated_fraction(state.samples(names[k], int(a), int(b)), state.rails)
+                         for k, a, b in zip(w, i0, i1)])
+    else:
+        xs, p0, p1 = held
+        frac = np.empty(w.shape[0])
+        for ch, x in xs.items():
+            mine = np.flatnonzero(np.array([names[k] == ch for k in w]))
+            part = np.empty(mine.shape[0])
+            _fractions(x, p0[mine], p1[mine], state.rails, part)
+            frac[mine] = part
     out[w] = np.where(np.isnan(frac), 0.0, frac)
     return out
