@@ -600,8 +600,8 @@ def _produce_fine(state: PressureState, th: np.ndarray, tn: np.ndarray) -> tuple
         return _produce_fine(evolve(state, next_fine=j0 + skip), th, tn)
     if m < 0:  # the samples were trimmed away (cannot happen in order)
         raise PressureInputError(f"ADC samples before {first} are needed at {j0 * step:.1f} deg")
-    if m == 0:
-        return state, None, False, 0
+    if m == 0:  # keep the room made: the samples of the next step fill it (no new store and copy each step)
+        return room, None, False, 0
     state = room
     state.fine_written[0] = col0 + m
     trace = AngleTrace(j0, step, state.fine_store_t[col0:col0 + m], state.fine_store[:, col0:col0 + m].T,
