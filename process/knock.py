@@ -195,25 +195,94 @@ def _sosfilt4(sos, zi, y, m, reverse):
         y[j] = w
 
 
+@numba.njit(cache=True, nogil=True)
+def _sosfilt4_pair(sa, za_, ya, sb, zb_, yb, m, reverse):
+    """:func:`_sosfilt4` of two rows side by side (their own sections and states; each row's
+    arithmetic as :func:`_sosfilt4`'s, in the same order): the two recursions hide each other's
+    latency."""
+    j0 = m - 1 if reverse else 0
+    xa, xb = ya[j0], yb[j0]
+    ap0, ap1, ap2, ap4, ap5 = sa[0, 0], sa[0, 1], sa[0, 2], sa[0, 4], sa[0, 5]
+    aq0, aq1, aq2, aq4, aq5 = sa[1, 0], sa[1, 1], sa[1, 2], sa[1, 4], sa[1, 5]
+    ar0, ar1, ar2, ar4, ar5 = sa[2, 0], sa[2, 1], sa[2, 2], sa[2, 4], sa[2, 5]
+    as0, as1, as2, as4, as5 = sa[3, 0], sa[3, 1], sa[3, 2], sa[3, 4], sa[3, 5]
+    bp0, bp1, bp2, bp4, bp5 = sb[0, 0], sb[0, 1], sb[0, 2], sb[0, 4], sb[0, 5]
+    bq0, bq1, bq2, bq4, bq5 = sb[1, 0], sb[1, 1], sb[1, 2], sb[1, 4], sb[1, 5]
+    br0, br1, br2, br4, br5 = sb[2, 0], sb[2, 1], sb[2, 2], sb[2, 4], sb[2, 5]
+    bs0, bs1, bs2, bs4, bs5 = sb[3, 0], sb[3, 1], sb[3, 2], sb[3, 4], sb[3, 5]
+    aza, azb = za_[0, 0] * xa, za_[0, 1] * xa
+    azc, azd = za_[1, 0] * xa, za_[1, 1] * xa
+    aze, azf = za_[2, 0] * xa, za_[2, 1] * xa
+    azg, azh = za_[3, 0] * xa, za_[3, 1] * xa
+    bza, bzb = zb_[0, 0] * xb, zb_[0, 1] * xb
+    bzc, bzd = zb_[1, 0] * xb, zb_[1, 1] * xb
+    bze, bzf = zb_[2, 0] * xb, zb_[2, 1] * xb
+    bzg, bzh = zb_[3, 0] * xb, zb_[3, 1] * xb
+    for jj in range(m):
+        j = m - 1 - jj if reverse else jj
+        va, vb = ya[j], yb[j]
+        ua = ap0 * va + aza
+        ub = bp0 * vb + bza
+        aza = ap1 * va - ap4 * ua + azb
+        bza = bp1 * vb - bp4 * ub + bzb
+        azb = ap2 * va - ap5 * ua
+        bzb = bp2 * vb - bp5 * ub
+        wa = aq0 * ua + azc
+        wb = bq0 * ub + bzc
+        azc = aq1 * ua - aq4 * wa + azd
+        bzc = bq1 * ub - bq4 * wb + bzd
+        azd = aq2 * ua - aq5 * wa
+        bzd = bq2 * ub - bq5 * wb
+        ua = ar0 * wa + aze
+        ub = br0 * wb + bze
+        aze = ar1 * wa - ar4 * ua + azf
+        bze = br1 * wb - br4 * ub + bzf
+        azf = ar2 * wa - ar5 * ua
+        bzf = br2 * wb - br5 * ub
+        wa = as0 * ua + azg
+        wb = bs0 * ub + bzg
+        azg = as1 * ua - as4 * wa + azh
+        bzg = bs1 * ub - bs4 * wb + bzh
+        azh = as2 * ua - as5 * wa
+        bzh = bs2 * ub - bs5 * wb
+        ya[j] = wa
+        yb[j] = wb
+
+
 @numba.njit(cache=True)
 def _knock_row(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
                threshold, noise_factor, sos, zi, ext, out):
     """The :data:`KNOCK_FIGURES` of one row ``p`` on the grid ``theta0 + step k`` into ``out``."""
+    i0, i1 = _knock_prepare(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
+                            sos, zi, ext, out)
+    if i1 < 0:
+        return
+    me = i1 - i0 + 2 * PAD_SAMPLES
+    _sosfilt4(sos, zi, ext, me, False)
+    _sosfilt4(sos, zi, ext, me, True)
+    _knock_finish(theta0, step, i0, i1, f_hz, w0, w1, r0, r1, threshold, noise_factor, ext, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _knock_prepare(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
+                   sos, zi, ext, out):
+    """``out`` <- NaN; for a row that has a band: its sections ``sos``, their states ``zi`` and the
+    padded span ``ext`` to filter, and the span's grid points ``(i0, i1)``; else ``(0, -1)``."""
     for c in range(N_KNOCK):
         out[c] = np.nan
     n = p.shape[0]
     if not deg_per_s > 0.0 or not f_hz > 0.0:
-        return
+        return 0, -1
     fs_grid = deg_per_s / step
     top = _band_top_hz(f_hz, hi_factor, fs_grid, fs_adc)
     if top < MIN_TOP_FACTOR * f_hz:
-        return
+        return 0, -1
     i0 = max(int(math.ceil((min(r0, w0) - margin - theta0) / step - 1e-6)), 0)
     i1 = min(int(math.floor((max(r1, w1) + margin - theta0) / step + 1e-6)) + 1, n)
     m = i1 - i0
     pad = PAD_SAMPLES
     if m <= pad + 1:
-        return
+        return 0, -1
     _butter_sections(math.tan(math.pi * lo_factor * f_hz / fs_grid), math.tan(math.pi * top / fs_grid), sos)
     _steady_state(sos, zi)
     for j in range(m):  # odd extension of PAD_SAMPLES at both ends (scipy.signal.sosfiltfilt)
@@ -222,15 +291,18 @@ def _knock_row(theta0, step, p, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w
     for j in range(pad):
         ext[pad - 1 - j] = 2.0 * first - p[i0 + j + 1]
         ext[pad + m + j] = 2.0 * last - p[i1 - 2 - j]
-    me = m + 2 * pad
-    _sosfilt4(sos, zi, ext, me, False)
-    _sosfilt4(sos, zi, ext, me, True)
+    return i0, i1
+
+
+@numba.njit(cache=True, nogil=True)
+def _knock_finish(theta0, step, i0, i1, f_hz, w0, w1, r0, r1, threshold, noise_factor, ext, out):
+    """The figures of the band-passed span ``ext`` (grid points ``i0 .. i1 - 1``) into ``out``."""
     ja = max(int(math.ceil((r0 - theta0) / step - 1e-6)), i0)
     jb = min(int(math.floor((r1 - theta0) / step + 1e-6)) + 1, i1)
     ka = max(int(math.ceil((w0 - theta0) / step - 1e-6)), i0)
     kb = min(int(math.floor((w1 - theta0) / step + 1e-6)) + 1, i1)
     if kb - ka >= 2:
-        _figures_into(ext, pad - i0, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_factor, out)
+        _figures_into(ext, PAD_SAMPLES - i0, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_factor, out)
 
 
 @numba.njit(cache=True)
@@ -273,13 +345,34 @@ def _figures_into(y, off, ja, jb, ka, kb, theta0, step, f_hz, threshold, noise_f
 @numba.njit(cache=True)
 def _knock_rows(theta0, step, p_rows, deg_per_s, fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1, margin,
                 threshold, noise_factor, out):
-    """:func:`_knock_row` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, N_KNOCK)."""
-    sos = np.empty((4, 6))
-    zi = np.empty((4, 2))
-    ext = np.empty(p_rows.shape[1] + 2 * PAD_SAMPLES)
-    for r in range(p_rows.shape[0]):
-        _knock_row(theta0, step, p_rows[r], deg_per_s[r], fs_adc, f_hz, lo_factor, hi_factor, w0, w1, r0, r1,
-                   margin, threshold, noise_factor, sos, zi, ext, out[r])
+    """:func:`_knock_row` of every row of ``p_rows`` (n_rows, n) into ``out`` (n_rows, N_KNOCK), two rows at
+    a time."""
+    sos, sos_b = np.empty((4, 6)), np.empty((4, 6))
+    zi, zi_b = np.empty((4, 2)), np.empty((4, 2))
+    ext, ext_b = np.empty(p_rows.shape[1] + 2 * PAD_SAMPLES), np.empty(p_rows.shape[1] + 2 * PAD_SAMPLES)
+    n_rows = p_rows.shape[0]
+    for r in range(0, n_rows - 1, 2):  # two rows at a time through the filter (:func:`_sosfilt4_pair`)
+        i0, i1 = _knock_prepare(theta0, step, p_rows[r], deg_per_s[r], fs_adc, f_hz, lo_factor, hi_factor, w0, w1,
+                                r0, r1, margin, sos, zi, ext, out[r])
+        k0, k1 = _knock_prepare(theta0, step, p_rows[r + 1], deg_per_s[r + 1], fs_adc, f_hz, lo_factor, hi_factor,
+                                w0, w1, r0, r1, margin, sos_b, zi_b, ext_b, out[r + 1])
+        if i1 >= 0 and k1 >= 0 and (i0, i1) == (k0, k1):
+            me = i1 - i0 + 2 * PAD_SAMPLES
+            _sosfilt4_pair(sos, zi, ext, sos_b, zi_b, ext_b, me, False)
+            _sosfilt4_pair(sos, zi, ext, sos_b, zi_b, ext_b, me, True)
+        else:
+            for i0_, i1_, s_, z_, e_ in ((i0, i1, sos, zi, ext), (k0, k1, sos_b, zi_b, ext_b)):
+                if i1_ >= 0:
+                    me = i1_ - i0_ + 2 * PAD_SAMPLES
+                    _sosfilt4(s_, z_, e_, me, False)
+                    _sosfilt4(s_, z_, e_, me, True)
+        if i1 >= 0:
+            _knock_finish(theta0, step, i0, i1, f_hz, w0, w1, r0, r1, threshold, noise_factor, ext, out[r])
+        if k1 >= 0:
+            _knock_finish(theta0, step, k0, k1, f_hz, w0, w1, r0, r1, threshold, noise_factor, ext_b, out[r + 1])
+    if n_rows % 2:
+        _knock_row(theta0, step, p_rows[n_rows - 1], deg_per_s[n_rows - 1], fs_adc, f_hz, lo_factor, hi_factor, w0,
+                   w1, r0, r1, margin, threshold, noise_factor, sos, zi, ext, out[n_rows - 1])
 
 
 def knock_rows(theta0_deg: float, step_deg: float, p_rows: np.ndarray, deg_per_s: np.ndarray, f_hz: float,

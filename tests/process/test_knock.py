@@ -257,3 +257,18 @@ def test_knock_on_the_tooth_path():
     assert len(hits) >= 3 and all(math.isfinite(m.knock_onset_deg) for m, _ in hits)
     assert not any(math.isfinite(m.knock_onset_deg) for m in ms if (m.cycle, m.cylinder) not in truth)
     assert max(abs(m.knock_mapo_bar / a - 1.0) for m, (_, a) in hits) < 0.07
+
+
+def test_rows_two_at_a_time_equal_each_row_alone():
+    """knock_rows filters two rows side by side: every row's figures equal those of the row alone,
+    to the bit, also next to a row without a band (speed not known, or too slow for the band)."""
+    rng = np.random.default_rng(4)
+    speeds = np.array([6000.0, 6300.0, np.nan, 9000.0, 12000.0, 300.0, 7000.0, 15000.0, 8000.0])
+    rows = np.array([_trace_bar() + _burst_bar(rng.uniform(0.0, 2.0), rng.uniform(0.0, 20.0), v if v == v else 6e3)
+                     + rng.normal(0.0, 0.01, TH.size) for v in speeds])
+    step = float(TH[1] - TH[0])
+    both = K.knock_rows(float(TH[0]), step, rows, speeds, F_HZ, 100e3)
+    alone = np.vstack([K.knock_rows(float(TH[0]), step, rows[k:k + 1], speeds[k:k + 1], F_HZ, 100e3)
+                       for k in range(len(rows))])
+    np.testing.assert_array_equal(both, alone)
+    assert np.isfinite(both[:, 0]).sum() >= 6 and np.isnan(both[2]).all()
