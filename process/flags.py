@@ -54,12 +54,11 @@ def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: 
         m = k + 1
         while m < len(ccs) and ccs[m].theta_local_deg is th:
             m += 1
-        win = np.flatnonzero((th >= lo - 1e-9) & (th <= hi + 1e-9))
-        if win.size:
+        # the window's points (th ascending: those of th >= lo - 1e-9 and th <= hi + 1e-9)
+        w0, w1 = int(np.searchsorted(th, lo - 1e-9, "left")), int(np.searchsorted(th, hi + 1e-9, "right"))
+        if w1 > w0:
             group = ccs[k:m]
-            w0, w1 = int(win[0]), int(win[-1]) + 1
-            seg = (np.array([cc.p_bar[w0:w1] for cc in group]) if w1 - w0 == win.size
-                   else np.array([cc.p_bar[win] for cc in group]))
+            seg = np.array([cc.p_bar[w0:w1] for cc in group])
             j = np.where(np.isnan(seg), -np.inf, seg).argmax(axis=1)  # np.nanargmax
             j[~np.isfinite(seg).any(axis=1)] = -1
             top = seg[np.arange(len(group)), j]
@@ -67,7 +66,7 @@ def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: 
             with np.errstate(invalid="ignore"):
                 at_pegging = (j < 0) | ~(top > np.maximum(p_bdc, 0.0))
             out[k:m][at_pegging] |= int(CycleFlag.PMAX_AT_PEGGING)
-            out[k:m][(j == 0) | (j == win.size - 1)] |= int(CycleFlag.PMAX_AT_EDGE)
+            out[k:m][(j == 0) | (j == w1 - w0 - 1)] |= int(CycleFlag.PMAX_AT_EDGE)
         k = m
     return out.tolist()
 
