@@ -202,3 +202,19 @@ def cycle_reference(state: SaturationState, t_start_s: float, t_end_s: float) ->
     f = _reference_fraction(state.samples("p2", int(np.ceil(t_start_s * 1000.0)),
                                           int(np.floor(t_end_s * 1000.0)) + 1), state.rails)
     return f if f == f else 0.0
+
+
+def test_saturation_of_the_chain_does_not_depend_on_the_blocks():
+    """A clipped recording (the rail on some cycles, a flat top below it on others) processed in the
+    source's 0.1 s blocks and coalesced into 4 s runs: the same share and flags for every cycle."""
+    from crankpress.process.coalesce import coalesce
+    tb = SimTestBed(SimConfig().replace(pressure_sensor={"bar_per_volt": 2.4}), cycles=8, speed_rpm=1500,
+                    load_nm=35)
+    blocks = list(tb.blocks())
+    pc = PipelineConfig(tdc_offset_deg=0.0, adc_rails=adc_rails(tb.metadata()))
+    live = [(b.cycle, b.cylinder, b.saturation_fraction, b.flags) for b in run(iter(blocks), pc)
+            if isinstance(b, B.CycleMetrics)]
+    runs = [(b.cycle, b.cylinder, b.saturation_fraction, b.flags) for b in run(coalesce(blocks, 4.0), pc)
+            if isinstance(b, B.CycleMetrics)]
+    assert sorted(live) == sorted(runs)  # the order of the cylinders' cycles follows the blocks
+    assert sum(f > 0.0 for _, _, f, _ in live) >= 3
