@@ -205,8 +205,9 @@ def cycle_reference(state: SaturationState, t_start_s: float, t_end_s: float) ->
 
 
 def test_saturation_of_the_chain_does_not_depend_on_the_blocks():
-    """A clipped recording (the rail on some cycles, a flat top below it on others) processed in the
-    source's 0.1 s blocks and coalesced into 4 s runs: the same share and flags for every cycle."""
+    """A recording whose sensor range is too small for some of its cycles (their codes at the ADC rail)
+    processed in the source's 0.1 s blocks and coalesced into 4 s runs: the same share and flags for
+    every cycle."""
     from crankpress.process.coalesce import coalesce
     tb = SimTestBed(SimConfig().replace(pressure_sensor={"bar_per_volt": 2.4}), cycles=8, speed_rpm=1500,
                     load_nm=35)
