@@ -27,15 +27,17 @@ trace (the cubic resampling overshoots at the corners of a flat top):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..recording.blocks import AnalogBlock
 from .coalesce import AnalogRun
 
 __all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "SaturationState", "adc_rails", "saturated_fraction",
-           "saturation_add", "cycle_saturation"]
+           "saturation_add", "cycle_saturation", "window_saturation"]
 
 #: Fewest consecutive equal samples at the cycle's highest sample that can be a flat top.
 FLAT_MIN_RUN = 3
@@ -64,30 +66,153 @@ def saturated_fraction(samples: np.ndarray, rails: tuple[int, int] | None) -> fl
     """Share of ``samples`` (one channel over one cycle, raw codes or float samples) at the ADC
     rail or on a flat top (module docstring); NaN for an empty window."""
     x = np.asarray(samples)
+    out = np.empty(1)
+    _fractions(x, np.zeros(1, np.int64), np.full(1, x.shape[0], np.int64), rails, out)
+    return float(out[0])
+
+
+def _fractions(x: np.ndarray, i0: np.ndarray, i1: np.ndarray, rails: tuple[int, int] | None, out: np.ndarray) -> None:
+    """The saturated share of every window ``x[i0[w]:i1[w]]`` into ``out`` (NaN for an empty one): integer
+    codes by :func:`_code_fractions` (with ``rails``), any other samples as float64 by :func:`_float_fractions`."""
+    if np.issubdtype(x.dtype, np.integer):
+        lo, hi = rails if rails is not None else (0, 0)
+        _code_fractions(np.ascontiguousarray(x), i0, i1, rails is not None, int(lo), int(hi), out)
+    else:
+        _float_fractions(np.ascontiguousarray(x, dtype=np.float64), i0, i1, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _code_fractions(x, i0, i1, use_rails, lo, hi, out):
+    """:func:`_fractions` of integer codes: the codes at or beyond the rails ``lo``/``hi`` (when
+    ``use_rails``) and the flat tops. Loops over whole codes (every sample is finite) that vectorise;
+    only a window with three samples at its top is searched for runs."""
+    for w in range(i0.shape[0]):
+        xw = x[i0[w]:max(i1[w], i0[w])]
+        n = xw.shape[0]
+        if n == 0:
+            out[w] = np.nan
+            continue
+        n_bad = 0
+        if use_rails:
+            for i in range(n):
+                n_bad += (xw[i] <= lo) | (xw[i] >= hi)
+        top = xw[0]
+        for i in range(n):
+            top = max(top, xw[i])
+        if n > FLAT_MIN_RUN and not (use_rails and (top <= lo or top >= hi)):  # at the rail: counted already
+            n_top = 0
+            for i in range(n):
+                n_top += xw[i] == top
+            if n_top >= FLAT_MIN_RUN:
+                n_bad += _flat_top_samples(xw, top, True)
+        out[w] = n_bad / n
+
+
+@numba.njit(cache=True, nogil=True)
+def _float_fractions(x, i0, i1, out):
+    """:func:`_fractions` of float samples (no rails: only the flat tops; NaN and inf are not samples
+    of the top). One pass finds the top and how often it occurs."""
+    for w in range(i0.shape[0]):
+        xw = x[i0[w]:max(i1[w], i0[w])]
+        n = xw.shape[0]
+        if n == 0:
+            out[w] = np.nan
+            continue
+        n_finite = 0
+        n_top = 0
+        top = -np.inf
+        for i in range(n):
+            v = xw[i]
+            if np.isfinite(v):
+                n_finite += 1
+                if v >= top:
+                    n_top = n_top + 1 if v == top else 1
+                    top = v
+        n_bad = 0
+        if n_finite > FLAT_MIN_RUN and n_top >= FLAT_MIN_RUN:
+            n_bad = _flat_top_samples(xw, top, False)
+        out[w] = n_bad / n
+
+
+@numba.njit(cache=True, nogil=True)
+def _flat_top_samples(x, top, codes):
+    """How many samples of the window ``x`` lie on flat tops at ``top`` (its highest finite sample): runs
+    of at least :data:`FLAT_MIN_RUN`, not the whole window, from which the trace falls on both sides
+    (those inside the window and finite) by more than :data:`FLAT_DROP_QUANTA` quanta one run length
+    beyond its ends. ``codes``: whole codes (the quantum is found at 1)."""
     n = x.shape[0]
-    if not n:
-        return float("nan")
-    bad = np.zeros(n, dtype=bool)
-    if rails is not None and np.issubdtype(x.dtype, np.integer):
-        bad |= (x <= rails[0]) | (x >= rails[1])
-    xf = x.astype(np.float64)
-    finite = np.isfinite(xf)
-    if finite.sum() > FLAT_MIN_RUN:
-        top = float(np.max(xf[finite]))
-        at = xf == top
-        steps = np.abs(np.diff(xf))
-        steps = steps[np.isfinite(steps) & (steps > 0)]
-        q = float(steps.min()) if steps.size else 0.0
-        edges = np.flatnonzero(np.diff(np.concatenate(([0], at.view(np.int8), [0]))))
-        for a, b in zip(edges[::2], edges[1::2]):  # runs [a, b) at the top
-            run = b - a
-            if run < FLAT_MIN_RUN or run == n:
-                continue
-            left, right = a - run, b - 1 + run
-            drops = [top - xf[i] for i in (left, right) if 0 <= i < n and finite[i]]
-            if drops and min(drops) > FLAT_DROP_QUANTA * q:
-                bad[a:b] = True
-    return float(bad.mean())
+    n_bad = 0
+    q = -1.0  # found when a run needs it
+    i, end = _first_at(x, top), _last_at(x, top) + 1  # the runs lie between
+    while i < end:
+        if x[i] != top:
+            i += 1
+            continue
+        b = i
+        while b < end and x[b] == top:
+            b += 1
+        run = b - i
+        if run >= FLAT_MIN_RUN and run != n:
+            n_drops = 0
+            drop = np.inf
+            for j in (i - run, b - 1 + run):
+                if 0 <= j < n and np.isfinite(x[j]):
+                    n_drops += 1
+                    drop = min(drop, float(top) - float(x[j]))
+            if n_drops and q < 0.0:
+                q = _quantum(x, codes)
+            if n_drops and drop > FLAT_DROP_QUANTA * q:
+                n_bad += run
+        i = b
+    return n_bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_at(x, value):
+    """Index of the first sample of ``x`` equal to ``value`` (its length if none), 32 at a time."""
+    n = x.shape[0]
+    i = 0
+    while i + 32 <= n:
+        hit = False
+        for k in range(32):
+            hit |= x[i + k] == value
+        if hit:
+            break
+        i += 32
+    while i < n and x[i] != value:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _last_at(x, value):
+    """Index of the last sample of ``x`` equal to ``value`` (-1 if none), 32 at a time."""
+    i = x.shape[0]
+    while i >= 32:
+        hit = False
+        for k in range(32):
+            hit |= x[i - 32 + k] == value
+        if hit:
+            break
+        i -= 32
+    i -= 1
+    while i >= 0 and x[i] != value:
+        i -= 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _quantum(x, codes):
+    """The smallest finite step above 0 between consecutive samples of ``x``, 0 without one
+    (``codes``: whole codes, none is smaller than 1)."""
+    q = np.inf
+    for i in range(x.shape[0] - 1):
+        d = abs(float(x[i + 1]) - float(x[i]))
+        if np.isfinite(d) and d > 0.0 and d < q:
+            q = d
+            if codes and q == 1.0:
+                break
+    return q if q < np.inf else 0.0
 
 
 @dataclass(frozen=True)
@@ -118,6 +243,31 @@ class SaturationState:
                 parts.append(b.codes[s0 - b.first_sample:s1 - b.first_sample, b.channel_index(channel)])
         return np.concatenate(parts) if parts else np.empty(0)
 
+    def _held(self, channels: Sequence[str], i0: int, i1: int, w0: np.ndarray,
+              w1: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray] | None:
+        """The held samples ``i0 .. i1 - 1`` of each of ``channels`` (by name) and where the held samples
+        of each window ``w0[k] .. w1[k] - 1`` start and end in them: the samples of :meth:`samples`, when
+        the blocks are in order, do not overlap and share a dtype (else None)."""
+        spans = [(max(i0, b.first_sample), min(i1, b.first_sample + len(b)), b) for b in self.blocks]
+        spans = [(s0, s1, b) for s0, s1, b in spans if s1 > s0]
+        if not spans:
+            empty = np.zeros(w0.shape[0], np.int64)
+            return {ch: np.empty(0) for ch in channels}, empty, empty
+        if any(a[1] > b[0] for a, b in zip(spans, spans[1:])) or len({b.codes.dtype for _, _, b in spans}) > 1:
+            return None
+        n = sum(s1 - s0 for s0, s1, _ in spans)
+        xs = {ch: np.empty(n, spans[0][2].codes.dtype) for ch in channels}
+        starts, lens = np.empty(len(spans), np.int64), np.empty(len(spans), np.int64)
+        k = 0
+        for j, (s0, s1, b) in enumerate(spans):
+            rows = b.codes[s0 - b.first_sample:s1 - b.first_sample]
+            for ch, x in xs.items():
+                x[k:k + s1 - s0] = rows[:, b.channel_index(ch)]
+            starts[j], lens[j], k = s0, s1 - s0, k + s1 - s0
+        p0 = np.clip(w0[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)  # held samples before w0
+        p1 = np.clip(w1[:, None] - starts[None, :], 0, lens[None, :]).sum(axis=1)
+        return xs, p0, p1
+
 
 def saturation_add(state: SaturationState | None, block: AnalogBlock | AnalogRun,
                    rails: tuple[int, int] | None = None) -> SaturationState:
@@ -133,8 +283,34 @@ def cycle_saturation(state: SaturationState | None, channel: str, t_start_s: flo
                      sample_rate_hz: float) -> float:
     """Saturated share of ``channel``'s samples between two times (a cycle's window), 0 when
     nothing is held or the times are not known."""
-    if state is None or not (np.isfinite(t_start_s) and np.isfinite(t_end_s) and sample_rate_hz > 0):
-        return 0.0
-    i0, i1 = int(np.ceil(t_start_s * sample_rate_hz)), int(np.floor(t_end_s * sample_rate_hz)) + 1
-    f = saturated_fraction(state.samples(channel, i0, i1), state.rails)
-    return f if f == f else 0.0
+    return float(window_saturation(state, channel, np.array([t_start_s]), np.array([t_end_s]), sample_rate_hz)[0])
+
+
+def window_saturation(state: SaturationState | None, channel: str | Sequence[str], t_start_s: np.ndarray,
+                      t_end_s: np.ndarray, sample_rate_hz: float) -> np.ndarray:
+    """:func:`cycle_saturation` of many windows at once (one pass over the held blocks, one kernel call
+    per channel): the saturated share of ``channel``'s samples (or of ``channel[w]``'s, one name per
+    window) from ``t_start_s[w]`` to ``t_end_s[w]`` (s), 0 where nothing is held or the times are not known."""
+    t0, t1 = np.asarray(t_start_s, dtype=np.float64), np.asarray(t_end_s, dtype=np.float64)
+    out = np.zeros(t0.shape[0])
+    known = np.isfinite(t0) & np.isfinite(t1)
+    if state is None or not sample_rate_hz > 0 or not known.any():
+        return out
+    w = np.flatnonzero(known)
+    names = [channel] * t0.shape[0] if isinstance(channel, str) else list(channel)
+    i0 = np.ceil(t0[w] * sample_rate_hz).astype(np.int64)
+    i1 = np.floor(t1[w] * sample_rate_hz).astype(np.int64) + 1
+    held = state._held(sorted({names[k] for k in w}), int(i0.min()), int(i1.max()), i0, i1)
+    if held is None:  # blocks out of order: each window's samples on their own
+        frac = np.array([saturated_fraction(state.samples(names[k], int(a), int(b)), state.rails)
+                         for k, a, b in zip(w, i0, i1)])
+    else:
+        xs, p0, p1 = held
+        frac = np.empty(w.shape[0])
+        for ch, x in xs.items():
+            mine = np.flatnonzero(np.array([names[k] == ch for k in w]))
+            part = np.empty(mine.shape[0])
+            _fractions(x, p0[mine], p1[mine], state.rails, part)
+            frac[mine] = part
+    out[w] = np.where(np.isnan(frac), 0.0, frac)
+    return out
