@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import operator
+import struct
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -77,20 +79,27 @@ def message_name(block: B.Block) -> str:
     return name
 
 
+def _array_parts(name: str, field_name: str, allowed: tuple[np.dtype, ...],
+                 value: Any) -> tuple[np.dtype, np.ndarray]:
+    """The dtype an ``array:`` field of message ``name`` is written with (one of ``allowed``)
+    and its values as a C-contiguous array; raises :class:`CodecError` for a non-empty array
+    of another dtype."""
+    arr = np.asarray(value)
+    dtype = next((d for d in allowed if arr.dtype == d), None)
+    if dtype is None:
+        if arr.size:  # never convert raw data silently
+            raise CodecError(f"{name}.{field_name}: expected dtype "
+                             f"{' or '.join(d.str for d in allowed)}, got {arr.dtype.str}")
+        dtype = allowed[0]
+        arr = arr.astype(dtype)
+    return dtype, np.ascontiguousarray(arr)
+
+
 def _fill(msg: Any, name: str, obj: Any) -> None:
     for _, field_name, kind in MESSAGES[name]:
         value = getattr(obj, field_name)
         if kind.startswith("array:"):
-            allowed = _dtypes(kind)
-            arr = np.asarray(value)
-            dtype = next((d for d in allowed if arr.dtype == d), None)
-            if dtype is None:
-                if arr.size:  # never convert raw data silently
-                    raise CodecError(f"{name}.{field_name}: expected dtype "
-                                     f"{' or '.join(d.str for d in allowed)}, got {arr.dtype.str}")
-                dtype = allowed[0]
-                arr = arr.astype(dtype)
-            arr = np.ascontiguousarray(arr)
+            dtype, arr = _array_parts(name, field_name, _dtypes(kind), value)
             sub = getattr(msg, field_name)
             sub.dtype = dtype.str
             sub.shape.extend(arr.shape)
@@ -114,12 +123,241 @@ def _dtypes(kind: str) -> tuple[np.dtype, ...]:
     return tuple(np.dtype(d) for d in kind[6:].split(","))
 
 
-def encode(block: B.Block) -> bytes:
-    """Serialize a block to protobuf bytes (deterministic)."""
+def encode_reference(block: B.Block) -> bytes:
+    """Serialize a block through the protobuf library's message classes (deterministic): the
+    reference :func:`encode` writes the same bytes as, and what it falls back on."""
     name = message_name(block)
     msg = CLASSES[name]()
     _fill(msg, name, block)
     return msg.SerializeToString(deterministic=True)
+
+
+# -- the encoding plan: protobuf's wire format written directly --------------------------
+#
+# A message is its set fields in field-number order (deterministic serialisation), each a key
+# (varint of ``number << 3 | wire type``) and the value: a varint (wire type 0: integers,
+# enums; negative ones as 64-bit two's complement), 8 little-endian bytes (1: double), or a
+# length and that many bytes (2: strings, bytes, nested messages, packed repeated integers).
+# proto3 leaves out a scalar that is zero (for a double: all bits zero, so -0.0 is written), an
+# empty string and an empty repeated field; a nested message once set is written, even empty.
+
+_U64 = 2**64 - 1
+#: Field kind -> (lowest, highest) value protobuf accepts for a varint field of that kind.
+_VARINT_RANGE = {"uint32": (0, 2**32 - 1), "uint64": (0, _U64), "int64": (-(2**63), 2**63 - 1),
+                 "enum": (-(2**31), 2**31 - 1)}
+_DOUBLE = struct.Struct("<d")
+_ZERO_DOUBLE = bytes(8)
+_ONE_BYTE_VARINTS = tuple(bytes((v,)) for v in range(128))
+
+
+class _Unplanned(Exception):
+    """A value the plan does not write itself (a type or range protobuf may convert or
+    refuse): the block is serialised by :func:`encode_reference` instead."""
+
+
+def _varint(value: int) -> bytes:
+    """Protobuf's base-128 varint of a non-negative integer below 2**64."""
+    if value < 128:
+        return _ONE_BYTE_VARINTS[value]
+    out = bytearray()
+    while value >= 128:
+        out.append((value & 127) | 128)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _key(number: int, wire_type: int) -> bytes:
+    return _varint(number << 3 | wire_type)
+
+
+#: A step of an encoding plan: appends one field's (or consecutive fields') wire bytes for ``obj``
+#: to ``out`` (bytes, and arrays whose buffer is their data).
+_Step = Callable[[Any, list], None]
+
+
+def _doubles_step(names: list[str], keys: list[bytes]) -> _Step:
+    """Consecutive double fields: read together, written in one ``struct`` call when none is zero."""
+    getter = operator.attrgetter(*names)
+    get = getter if len(names) > 1 else (lambda obj: (getter(obj),))
+    packed = struct.Struct("<" + "".join(f"{len(k)}sd" for k in keys)).pack  # key, value, key, value ...
+    template = [x for k in keys for x in (k, None)]
+    pack = _DOUBLE.pack
+
+    def step(obj: Any, out: list) -> None:
+        values = get(obj)
+        if 0.0 in values:  # some are left out: one by one
+            for key, value in zip(keys, values, strict=True):
+                data = pack(value)
+                if data != _ZERO_DOUBLE:
+                    out.append(key)
+                    out.append(data)
+        else:
+            args = template.copy()
+            args[1::2] = values
+            out.append(packed(*args))
+
+    return step
+
+
+def _varint_step(field_name: str, key: bytes, low: int, high: int, is_enum: bool) -> _Step:
+    """An integer or enum field (an enum is written as ``int(value)``, as the reference does)."""
+    get = operator.attrgetter(field_name)
+
+    def step(obj: Any, out: list) -> None:
+        value = get(obj)
+        if is_enum:
+            value = int(value)
+        elif type(value) is not int:
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise _Unplanned(field_name)  # protobuf refuses a bool, converts what it can
+            value = int(value)
+        if value:
+            if not low <= value <= high:
+                raise _Unplanned(field_name)
+            out.append(key + (_ONE_BYTE_VARINTS[value] if 0 < value < 128 else _varint(value & _U64)))
+
+    return step
+
+
+def _string_step(field_name: str, key: bytes) -> _Step:
+    get = operator.attrgetter(field_name)
+
+    def step(obj: Any, out: list) -> None:
+        value = get(obj)
+        if type(value) is not str:
+            raise _Unplanned(field_name)
+        if value:
+            data = value.encode()
+            out.append(key + _varint(len(data)))
+            out.append(data)
+
+    return step
+
+
+def _array_step(message: str, field_name: str, key: bytes, kind: str) -> _Step:
+    """An ``array:`` field: an ``Array`` message of dtype, shape and the data (not copied here)."""
+    allowed = _dtypes(kind)
+    dtype_fields = {d: b"\x0a" + _varint(len(d.str)) + d.str.encode() for d in allowed}
+    get = operator.attrgetter(field_name)
+
+    def step(obj: Any, out: list) -> None:
+        dtype, arr = _array_parts(message, field_name, allowed, get(obj))
+        head = dtype_fields[dtype]
+        if arr.ndim:
+            if max(arr.shape) > 0xFFFFFFFF:
+                raise _Unplanned(field_name)
+            shape = b"".join([_varint(n) for n in arr.shape])
+            head += b"\x12" + _varint(len(shape)) + shape
+        size = arr.nbytes
+        if size:
+            head += b"\x1a" + _varint(size)
+            out.append(key + _varint(len(head) + size) + head)
+            out.append(arr)
+        else:
+            out.append(key + _varint(len(head)) + head)
+
+    return step
+
+
+def _repeated_step(field_name: str, key: bytes, plan: tuple[_Step, ...] | None) -> _Step:
+    """A list of messages of ``plan``, or (``plan`` None) the ``KeyValue`` pairs of a dict or a
+    list of pairs, written as ``str(key)``, ``str(value)``."""
+    get = operator.attrgetter(field_name)
+
+    def step(obj: Any, out: list) -> None:
+        value = get(obj)
+        if plan is None:
+            items: Any = [_KeyValue(str(k), str(v)) for k, v in (value.items() if isinstance(value, dict) else value)]
+            item_plan = _KEY_VALUE_PLAN
+        else:
+            items, item_plan = value, plan
+        for item in items:
+            sub: list = []
+            for write in item_plan:
+                write(item, sub)
+            data = b"".join(sub)
+            out.append(key + _varint(len(data)))
+            out.append(data)
+
+    return step
+
+
+def _encode_plan(name: str) -> tuple[_Step, ...] | None:
+    """The steps writing message ``name`` of this release's schema, in field-number order; None
+    when the table has a field kind the plan does not write (the reference path serialises it)."""
+    steps: list[_Step] = []
+    run: tuple[list[str], list[bytes]] = ([], [])
+    for number, field_name, kind in sorted(MESSAGES[name]):
+        if kind == "double":
+            run[0].append(field_name)
+            run[1].append(_key(number, 1))
+            continue
+        if run[0]:
+            steps.append(_doubles_step(*run))
+            run = ([], [])
+        base = kind.partition(":")[0]
+        if base in _VARINT_RANGE:
+            steps.append(_varint_step(field_name, _key(number, 0), *_VARINT_RANGE[base], base == "enum"))
+        elif kind == "string":
+            steps.append(_string_step(field_name, _key(number, 2)))
+        elif base == "array":
+            steps.append(_array_step(name, field_name, _key(number, 2), kind))
+        elif kind == "repeated:KeyValue":
+            steps.append(_repeated_step(field_name, _key(number, 2), None))
+        elif base == "repeated":
+            sub = _encode_plan(kind[9:])
+            if sub is None:
+                return None
+            steps.append(_repeated_step(field_name, _key(number, 2), sub))
+        else:  # bytes, repeated_uint32, message: not in a block's table
+            return None
+    if run[0]:
+        steps.append(_doubles_step(*run))
+    return tuple(steps)
+
+
+class _KeyValue(NamedTuple):
+    key: str
+    value: str
+
+
+_KEY_VALUE_PLAN: tuple[_Step, ...] = _encode_plan("KeyValue") or ()
+#: Message name -> the plan writing a block of it (the blocks whose table the plan covers).
+_ENCODE_PLANS = {name: plan for name in MESSAGES if name in BLOCK_CLASSES
+                 for plan in (_encode_plan(name),) if plan is not None}
+
+
+def encode_planned(block: Any) -> bytes:
+    """The bytes of ``block`` by its encoding plan, without falling back; raises
+    :class:`_Unplanned` (or what converting a value raises) where :func:`encode` falls back."""
+    out: list = []
+    for write in _ENCODE_PLANS[type(block).__name__]:
+        write(block, out)
+    return b"".join(out)
+
+
+def encode(block: B.Block) -> bytes:
+    """Serialize a block to protobuf bytes (deterministic).
+
+    Written by the block type's encoding plan (protobuf's wire format directly, an array's
+    data copied once), the same bytes as :func:`encode_reference`; a value the plan does not
+    write itself (another type than the field's, out of range) goes through
+    :func:`encode_reference`, which converts it or raises protobuf's error as before.
+    """
+    name = message_name(block)
+    plan = _ENCODE_PLANS.get(name)
+    if plan is not None:
+        out: list = []
+        try:
+            for write in plan:
+                write(block, out)
+        except CodecError:
+            raise
+        except Exception:  # _Unplanned, or a value struct cannot pack: protobuf decides
+            return encode_reference(block)
+        return b"".join(out)
+    return encode_reference(block)
 
 
 class _Plan(NamedTuple):
