@@ -19,7 +19,7 @@ import functools
 import math
 import operator
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -367,6 +367,14 @@ class _Plan(NamedTuple):
     name: str
     cls: type
     steps: tuple[tuple[str, str, Any], ...]
+    #: The ``array:`` fields by the file's field number: ``(field name, the numbers of the
+    #: Array message's dtype, shape and data)``; read by :func:`_split`.
+    arrays: dict[int, tuple[str, tuple[int, int, int]]]
+    #: The lists of messages (``repeated:``) by the file's field number: their name. They repeat
+    #: from block to block (an AnalogBlock's channels), so each distinct bytes is decoded once.
+    shared: dict[int, str]
+    #: (field name, its bytes) -> the decoded tuple, of the ``shared`` fields (at most :data:`SHARED_KEPT`).
+    memo: dict[tuple[str, bytes], tuple]
 
 
 _INTEGERS = {_FD.TYPE_INT32, _FD.TYPE_INT64, _FD.TYPE_UINT32, _FD.TYPE_UINT64, _FD.TYPE_SINT32,
@@ -418,6 +426,8 @@ def _build_plan(name: str, descriptor: Any) -> _Plan:
                 if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
     keep = {f.name for f in dataclasses.fields(cls)}
     steps: list[tuple[str, str, Any]] = []
+    arrays: dict[int, tuple[str, tuple[int, int, int]]] = {}
+    shared: dict[int, str] = {}
     for _, field_name, kind in MESSAGES[name]:
         if field_name not in keep:
             continue
@@ -426,9 +436,10 @@ def _build_plan(name: str, descriptor: Any) -> _Plan:
             continue
         if kind.startswith("array:"):
             assert fd.message_type is not None  # an Array message: checked by _field_of
-            for sub_name, sub_kind in (("dtype", "string"), ("shape", "repeated_uint32"), ("data", "bytes")):
-                _field_of(fd.message_type, sub_name, sub_kind, required=True)
+            subs = [_field_of(fd.message_type, sub_name, sub_kind, required=True)
+                    for sub_name, sub_kind in (("dtype", "string"), ("shape", "repeated_uint32"), ("data", "bytes"))]
             steps.append((field_name, "array", {d.str: d for d in _dtypes(kind)}))
+            arrays[fd.number] = (field_name, tuple(sub.number for sub in subs if sub is not None))  # type: ignore[assignment]
         elif kind == "repeated:KeyValue":
             assert fd.message_type is not None  # a KeyValue message: checked by _field_of
             for sub_name in ("key", "value"):
@@ -436,43 +447,190 @@ def _build_plan(name: str, descriptor: Any) -> _Plan:
             steps.append((field_name, "keyvalue", None))
         elif kind.startswith("repeated:"):
             steps.append((field_name, "repeated", _build_plan(kind[9:], fd.message_type)))
+            shared[fd.number] = field_name
         elif kind == "enum:CounterKind":
-            steps.append((field_name, "enum", B.CounterKind))
+            steps.append((field_name, "enum", {int(m): m for m in B.CounterKind}))
         else:
             steps.append((field_name, "plain", None))
-    return _Plan(name, cls, tuple(steps))
+    return _Plan(name, cls, tuple(steps), arrays, shared, {})
 
 
 #: Message name -> the plan for messages of this release's schema.
 _PLANS = {name: _build_plan(name, CLASSES[name].DESCRIPTOR) for name in MESSAGES if name in BLOCK_CLASSES}
 
 
-def _unfill(msg: Any, plan: _Plan) -> Any:
+def _array(plan: _Plan, field_name: str, allowed: dict, dtype_str: str, shape: tuple, data: Any) -> np.ndarray:
+    """The read-only array of an ``Array`` message's dtype, shape and data (bytes, or a view of
+    them: not copied unless misaligned for the dtype); :class:`CodecError` for a dtype the field
+    does not allow or a size that does not match the shape."""
+    dtype = allowed.get(dtype_str)
+    if dtype is None:
+        raise CodecError(f"{plan.name}.{field_name}: expected dtype {' or '.join(allowed)}, got {dtype_str!r}")
+    if (math.prod(shape) if shape else 0) * dtype.itemsize != len(data):
+        raise CodecError(f"{plan.name}.{field_name}: {len(data)} bytes do not hold shape {shape}")
+    arr = np.frombuffer(data, dtype=dtype).reshape(shape)
+    if not arr.flags.aligned:  # the data sits at an odd offset of the message: a copy numba takes as it is
+        arr = arr.copy()
+        arr.flags.writeable = False
+    return arr
+
+
+def _unfill(msg: Any, plan: _Plan, arrays: dict | None = None, shared: dict | None = None) -> Any:
+    """The block of message ``msg`` by ``plan``; ``arrays`` and ``shared``: the ``array:`` fields
+    and the bytes of the ``shared`` lists, split off the message's bytes already (:func:`_split`)."""
     kwargs: dict[str, Any] = {}
     for field_name, how, detail in plan.steps:
-        value = getattr(msg, field_name)
-        if how == "plain":
-            kwargs[field_name] = value
-        elif how == "array":
-            dtype = detail.get(value.dtype)
-            if dtype is None:
-                raise CodecError(
-                    f"{plan.name}.{field_name}: expected dtype {' or '.join(detail)}, got {value.dtype!r}"
-                )
-            shape = tuple(value.shape)
-            data = value.data
-            if (math.prod(shape) if shape else 0) * dtype.itemsize != len(data):
-                raise CodecError(
-                    f"{plan.name}.{field_name}: {len(data)} bytes do not hold shape {shape}"
-                )
-            kwargs[field_name] = np.frombuffer(data, dtype=dtype).reshape(shape)
-        elif how == "repeated":
-            kwargs[field_name] = tuple(_unfill(item, detail) for item in value)
-        elif how == "keyvalue":
-            kwargs[field_name] = {kv.key: kv.value for kv in value}
+        if how == "array":
+            parts = arrays.get(field_name) if arrays is not None else None
+            if parts is None:
+                value = getattr(msg, field_name)
+                parts = (value.dtype, tuple(value.shape), value.data)
+            kwargs[field_name] = _array(plan, field_name, detail, *parts)
+        elif how == "repeated" and shared is not None and field_name in shared:
+            key = (field_name, shared[field_name])
+            items = plan.memo.get(key)
+            if items is None:
+                holder = type(msg)()
+                holder.ParseFromString(key[1])
+                items = tuple(_unfill(item, detail) for item in getattr(holder, field_name))
+                if len(plan.memo) >= SHARED_KEPT:
+                    plan.memo.clear()
+                plan.memo[key] = items
+            kwargs[field_name] = items
         else:
-            kwargs[field_name] = detail(value)
+            value = getattr(msg, field_name)
+            if how == "plain":
+                kwargs[field_name] = value
+            elif how == "repeated":
+                kwargs[field_name] = tuple(_unfill(item, detail) for item in value)
+            elif how == "keyvalue":
+                kwargs[field_name] = {kv.key: kv.value for kv in value}
+            else:  # an enum: its member (a value it does not have: the enum's own ValueError)
+                member = detail.get(value)
+                kwargs[field_name] = member if member is not None else B.CounterKind(value)
     return plan.cls(**kwargs)
+
+
+#: Distinct lists of messages a plan keeps decoded (:attr:`_Plan.memo`); more clear the memo.
+SHARED_KEPT = 64
+
+
+class _Irregular(Exception):
+    """Bytes :func:`_array_fields` leaves to the protobuf parser (which reads or refuses them)."""
+
+
+def _read_varint(data: memoryview, pos: int) -> tuple[int, int]:
+    """The varint at ``pos`` of ``data`` and the position after it."""
+    byte = data[pos]
+    if byte < 128:
+        return byte, pos + 1
+    value, shift = byte & 127, 7
+    while True:
+        pos += 1
+        byte = data[pos]
+        value |= (byte & 127) << shift
+        if byte < 128:
+            return value, pos + 1
+        shift += 7
+        if shift > 63:
+            raise _Irregular("a varint of more than 10 bytes")
+
+
+def _fields(data: memoryview) -> Iterator[tuple[int, int, int, int, int]]:
+    """``(number, wire type, start of the field, start of its value, end)`` of each field of a
+    message; the value of a length-delimited field (wire type 2) is ``data[start of value:end]``."""
+    pos, end = 0, len(data)
+    while pos < end:
+        start = pos
+        key, pos = _read_varint(data, pos)
+        wire = key & 7
+        value_start = pos
+        if wire == 0:
+            _, pos = _read_varint(data, pos)
+        elif wire == 1:
+            pos += 8
+        elif wire == 5:
+            pos += 4
+        elif wire == 2:
+            length, value_start = _read_varint(data, pos)
+            pos = value_start + length
+        else:  # groups, or no wire type at all
+            raise _Irregular(f"wire type {wire}")
+        if pos > end:
+            raise _Irregular("a field runs past the message's end")
+        yield key >> 3, wire, start, value_start, pos
+
+
+def _split(plan: _Plan, data: bytes | memoryview) -> tuple[bytes, dict, dict]:
+    """Split a message's bytes into its ``array:`` fields, read here without copying their data
+    (``dtype``, ``shape``, a view of ``data``, by field name), the bytes of its ``shared`` lists (by
+    field name), and the bytes of every other field, in order, for the protobuf parser: a message
+    is the concatenation of its fields, so those bytes give the same values. Raises
+    :class:`_Irregular` for what only the parser should judge (a repeated array field, which
+    protobuf merges; an unpacked shape; malformed bytes)."""
+    view = memoryview(data)
+    rest: list = []
+    arrays: dict[str, tuple[str, tuple, memoryview]] = {}
+    shared: dict[str, list] = {}
+    kept_from = 0
+    try:
+        for number, wire, start, value_start, end in _fields(view):
+            listed = plan.shared.get(number)
+            if listed is not None and wire == 2:
+                shared.setdefault(listed, []).append(view[start:end])
+                rest.append(view[kept_from:start])
+                kept_from = end
+                continue
+            array = plan.arrays.get(number)
+            if array is None:
+                continue
+            field_name, (dtype_number, shape_number, data_number) = array
+            if wire != 2 or field_name in arrays:
+                raise _Irregular(f"{field_name}: wire type {wire}, or given twice")
+            dtype_str, shape, values = "", (), view[0:0]
+            seen = set()
+            inner = view[value_start:end]
+            for sub, sub_wire, _, sub_start, sub_end in _fields(inner):
+                if sub in seen or sub in (dtype_number, shape_number, data_number) and sub_wire != 2:
+                    raise _Irregular(f"{field_name}: field {sub} of its Array given twice, or not packed")
+                seen.add(sub)
+                if sub == dtype_number:
+                    dtype_str = str(inner[sub_start:sub_end], "utf-8")
+                elif sub == shape_number:
+                    packed, pos, shape_list = inner[sub_start:sub_end], 0, []
+                    while pos < len(packed):
+                        n, pos = _read_varint(packed, pos)
+                        shape_list.append(n)
+                    if pos != len(packed) or any(n > 0xFFFFFFFF for n in shape_list):
+                        raise _Irregular(f"{field_name}: its shape")
+                    shape = tuple(shape_list)
+                elif sub == data_number:
+                    values = inner[sub_start:sub_end]
+            arrays[field_name] = (dtype_str, shape, values)
+            rest.append(view[kept_from:start])
+            kept_from = end
+    except (IndexError, UnicodeDecodeError) as exc:  # cut off, or a dtype that is not UTF-8
+        raise _Irregular(str(exc)) from None
+    rest.append(view[kept_from:])
+    return b"".join(rest), arrays, {name: b"".join(parts) for name, parts in shared.items()}
+
+
+def _parse(cls: Any, plan: _Plan, data: bytes | memoryview) -> object:
+    """The block of message bytes ``data``. A message with lists of messages (an AnalogBlock's
+    channels) is split first (:func:`_split`): each distinct list decoded once, the arrays not
+    copied, the rest parsed by protobuf; bytes the split leaves to the parser, and every other
+    message, are parsed whole (there the parser's copy costs less than splitting in Python)."""
+    msg = cls()
+    if plan.shared:
+        try:
+            rest, arrays, shared = _split(plan, data)
+        except _Irregular:
+            pass
+        else:
+            msg.ParseFromString(rest)
+            return _unfill(msg, plan, arrays, shared)
+    msg.ParseFromString(data)
+    return _unfill(msg, plan)
 
 
 def decode(name: str, data: bytes) -> object:
@@ -481,16 +639,12 @@ def decode(name: str, data: bytes) -> object:
     plan = _PLANS.get(name)
     if plan is None:
         raise CodecError(f"unknown crankpress message {name!r}")
-    msg = CLASSES[name]()
-    msg.ParseFromString(data)
-    return _unfill(msg, plan)
+    return _parse(CLASSES[name], plan, data)
 
 
 def _decoder(cls: Any, plan: _Plan) -> Callable[[bytes], object]:
     def decode_message(data: bytes) -> object:
-        msg = cls()
-        msg.ParseFromString(data)
-        return _unfill(msg, plan)
+        return _parse(cls, plan, data)
 
     return decode_message
 

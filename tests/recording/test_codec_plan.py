@@ -124,3 +124,65 @@ def test_kinematics_of_any_length(n, step, first):
     rng = np.random.default_rng(n)
     block = B.Kinematics(n % 7, first, step, 360.0, *(rng.normal(size=n) for _ in range(5)), n / 10)
     assert codec.encode_planned(block) == codec.encode_reference(block)
+
+
+# -- decoding: an AnalogBlock's channels decoded once per distinct bytes, its codes not copied --------
+
+
+def reference_decode(name, data):
+    """The block by protobuf's parser over the whole message (the path without the split)."""
+    msg = codec.CLASSES[name]()
+    msg.ParseFromString(data)
+    return codec._unfill(msg, codec._PLANS[name])
+
+
+def assert_same_block(a, b):
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes()), f.name
+            assert not x.flags.writeable and not y.flags.writeable and x.flags.aligned
+        elif isinstance(x, tuple):
+            assert [vars(c) for c in x] == [vars(c) for c in y]
+        else:
+            assert x == y, f.name
+
+
+def analog_blocks():
+    rng = np.random.default_rng(5)
+    return [b for b in edge_blocks() if isinstance(b, B.AnalogBlock)] + [
+        # first_sample's varint length moves the codes to every offset: aligned views and aligned copies
+        B.AnalogBlock((CH, CH2), 100e3, 2**k, rng.normal(size=(64, 2)), 0.0) for k in range(0, 64, 7)]
+
+
+@pytest.mark.parametrize("index", range(len(analog_blocks())))
+def test_analog_block_decodes_as_protobuf_parses_it(index):
+    data = codec.encode(analog_blocks()[index])
+    assert_same_block(codec.decode("AnalogBlock", data), reference_decode("AnalogBlock", data))
+
+
+def test_irregular_bytes_go_to_the_parser():
+    block = analog_blocks()[0]
+    data = codec.encode(block)
+    twice = data + codec.encode(dataclasses.replace(block, codes=block.codes[:3]))  # protobuf merges the Arrays
+    with pytest.raises(codec.CodecError) as reference:
+        reference_decode("AnalogBlock", twice)
+    with pytest.raises(codec.CodecError, match=re.escape(str(reference.value))):
+        codec.decode("AnalogBlock", twice)
+    for cut in (1, 3, len(data) // 2, len(data) - 1):  # cut off: the parser's own error
+        with pytest.raises(Exception) as reference:
+            reference_decode("AnalogBlock", data[:cut])
+        with pytest.raises(type(reference.value)):
+            codec.decode("AnalogBlock", data[:cut])
+
+
+def test_channels_are_decoded_per_distinct_bytes():
+    first = analog_blocks()[0]
+    renamed = dataclasses.replace(first, channels=(dataclasses.replace(CH, sensor="kistler"), CH2))
+    a, b, c = (codec.decode("AnalogBlock", codec.encode(x)) for x in (first, first, renamed))
+    assert a.channels is b.channels and c.channels[0].sensor == "kistler" and a.channels[0].sensor == "piezo"
+    for k in range(codec.SHARED_KEPT + 5):
+        codec.decode("AnalogBlock", codec.encode(dataclasses.replace(first, channels=(
+            dataclasses.replace(CH, name=f"p{k}"),))))
+    assert len(codec._PLANS["AnalogBlock"].memo) <= codec.SHARED_KEPT
