@@ -8,7 +8,9 @@ faster, files about 12 % larger).
 :class:`LevelledWriter` is a small writer of its own rather than a subclass: it uses only
 mcap's public API (the record classes of ``mcap.records``, which serialise themselves,
 ``mcap.data_stream.RecordBuilder``, ``mcap.opcode.Opcode`` and the option enums of
-``mcap.writer``), so a change of mcap's private internals cannot silently break it. It
+``mcap.writer``), so a change of mcap's private internals cannot silently break it; the
+Message record, written once per message, is packed here by the MCAP specification (one
+``struct`` call before the data) rather than field by field. It
 takes the same calls and options as ``mcap.writer.Writer`` and lays the file out the
 same way, record for record:
 
@@ -54,7 +56,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    Message,
     MessageIndex,
     Metadata,
     MetadataIndex,
@@ -66,6 +67,18 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 
 #: The 8 bytes that open and close every MCAP file (MCAP specification, "Magic").
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+#: A Message record's opcode, length and fixed fields (MCAP specification, "Message"), before its data.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+
+
+def _write_message(records: RecordBuilder, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                   sequence: int) -> None:
+    """A Message record into ``records``: the bytes ``mcap.records.Message.write`` gives, in two writes."""
+    records.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_HEAD.size - 9 + len(data), channel_id, sequence,
+                                     log_time, publish_time))
+    records.write(data)
 
 
 class _OpenChunk:
@@ -89,22 +102,20 @@ class _OpenChunk:
         """Bytes of uncompressed records buffered so far."""
         return self.records.count
 
-    def add_message(self, message: Message) -> None:
-        t = message.log_time
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        t = log_time
         if self.num_messages == 0:
             self.message_start_time = t
         elif t < self.message_start_time:
             self.message_start_time = t
         if t > self.message_end_time:
             self.message_end_time = t
-        index = self.message_indexes.get(message.channel_id)
+        index = self.message_indexes.get(channel_id)
         if index is None:
-            index = self.message_indexes[message.channel_id] = MessageIndex(
-                channel_id=message.channel_id, records=[]
-            )
+            index = self.message_indexes[channel_id] = MessageIndex(channel_id=channel_id, records=[])
         index.records.append((t, self.records.count))
         self.num_messages += 1
-        message.write(self.records)
+        _write_message(self.records, channel_id, log_time, data, publish_time, sequence)
 
 
 class LevelledWriter:
@@ -229,13 +240,6 @@ class LevelledWriter:
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:
         """Add a message to the chunk in progress (closing it past ``chunk_size``)."""
-        message = Message(
-            channel_id=channel_id,
-            log_time=log_time,
-            data=data,
-            publish_time=publish_time,
-            sequence=sequence,
-        )
         stats = self._statistics
         if stats.message_count == 0 or log_time < stats.message_start_time:
             stats.message_start_time = log_time
@@ -244,10 +248,10 @@ class LevelledWriter:
         stats.channel_message_counts[channel_id] += 1
         stats.message_count += 1
         if self._chunk is not None:
-            self._chunk.add_message(message)
+            self._chunk.add_message(channel_id, log_time, data, publish_time, sequence)
             self._maybe_finish_chunk()
         else:
-            message.write(self._records)
+            _write_message(self._records, channel_id, log_time, data, publish_time, sequence)
             self._write_pending()
 
     def add_metadata(self, name: str, data: dict) -> None:
