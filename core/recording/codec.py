@@ -436,10 +436,12 @@ def _build_plan(name: str, descriptor: Any) -> _Plan:
             continue
         if kind.startswith("array:"):
             assert fd.message_type is not None  # an Array message: checked by _field_of
-            subs = [_field_of(fd.message_type, sub_name, sub_kind, required=True)
-                    for sub_name, sub_kind in (("dtype", "string"), ("shape", "repeated_uint32"), ("data", "bytes"))]
+            dtype_fd, shape_fd, data_fd = (
+                _field_of(fd.message_type, sub_name, sub_kind, required=True)
+                for sub_name, sub_kind in (("dtype", "string"), ("shape", "repeated_uint32"), ("data", "bytes")))
+            assert dtype_fd is not None and shape_fd is not None and data_fd is not None  # required: checked
             steps.append((field_name, "array", {d.str: d for d in _dtypes(kind)}))
-            arrays[fd.number] = (field_name, tuple(sub.number for sub in subs if sub is not None))  # type: ignore[assignment]
+            arrays[fd.number] = (field_name, (dtype_fd.number, shape_fd.number, data_fd.number))
         elif kind == "repeated:KeyValue":
             assert fd.message_type is not None  # a KeyValue message: checked by _field_of
             for sub_name in ("key", "value"):
@@ -587,7 +589,8 @@ def _split(plan: _Plan, data: bytes | memoryview) -> tuple[bytes, dict, dict]:
             field_name, (dtype_number, shape_number, data_number) = array
             if wire != 2 or field_name in arrays:
                 raise _Irregular(f"{field_name}: wire type {wire}, or given twice")
-            dtype_str, shape, values = "", (), view[0:0]
+            dtype_str, values = "", view[0:0]
+            shape: tuple[int, ...] = ()
             seen = set()
             inner = view[value_start:end]
             for sub, sub_wire, _, sub_start, sub_end in _fields(inner):
