@@ -15,7 +15,14 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli.study import sim_config
 from crankpress.engine import EngineGeometry
 from crankpress.process.offline import process_file
-from crankpress.process.tdc import POLYTROPIC_N_BOUNDS, _binned_median, _polytropic_fit, bounded_minimum
+from crankpress.process.tdc import (
+    POLYTROPIC_N_BOUNDS,
+    _binned_median,
+    _polytropic_fit,
+    _polytropic_rss_grid,
+    bounded_minima,
+    bounded_minimum,
+)
 
 
 def _compression(n: float, noise_bar: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -67,6 +74,46 @@ def test_polytropic_fit_finds_the_exponent():
     rss, n = _polytropic_fit(*_compression(1.32, 0.0, 0))
     assert n == pytest.approx(1.32, abs=2e-4)
     assert rss < 1e-6
+
+
+#: Row functions of different shapes (minimum inside, at a bound, flat, a kink) for bounded_minima.
+ROW_FUNCTIONS = [_rss(*_compression(1.32, 0.02, 0)), _rss(*_compression(1.12, 0.2, 1)),
+                 lambda x: (x - 1.3) ** 2 + np.sin(7.0 * x) * 0.1, lambda x: x, lambda x: -x, lambda x: 1.0,
+                 lambda x: abs(x - 1.23456)]
+
+
+@pytest.mark.parametrize("max_calls", [500, 5])
+def test_bounded_minima_is_bounded_minimum_of_every_row(max_calls):
+    """Every row's search is bounded_minimum's alone, to the bit, also where rows end after different
+    numbers of steps and where max_calls stops them."""
+    def rows_func(rows, x):
+        return np.array([float(ROW_FUNCTIONS[r](float(xi))) for r, xi in zip(rows, x)])
+
+    fx, xf = bounded_minima(rows_func, len(ROW_FUNCTIONS), *POLYTROPIC_N_BOUNDS, xatol=1e-4, max_calls=max_calls)
+    want = [bounded_minimum(f, *POLYTROPIC_N_BOUNDS, xatol=1e-4, max_calls=max_calls) for f in ROW_FUNCTIONS]
+    assert list(zip(fx.tolist(), xf.tolist())) == want
+
+
+@pytest.mark.parametrize(("geom", "start_deg", "step_deg", "n", "noise_bar"), [
+    (EngineGeometry(), -100.0, 0.2, 1.32, 0.02),
+    (EngineGeometry(bore_m=0.082, stroke_m=0.0755, conrod_m=0.144, compression_ratio=11.5, n_cylinders=4,
+                    firing_tdc_deg=(0.0, 540.0, 180.0, 360.0)), -97.3, 0.5, 1.25, 0.1),
+    (EngineGeometry(bore_m=0.0719, stroke_m=0.082, conrod_m=0.1375, compression_ratio=10.5), -100.0, 1.0, 1.45, 0.0),
+])
+def test_polytropic_rss_grid_is_polytropic_fit_of_every_row(geom, start_deg, step_deg, n, noise_bar):
+    """The residual of every trial TDC of a grid, all at once, is _polytropic_fit's of that row alone, to the
+    bit (the TDC check's and `crankpress tdc --fired`'s grid searches), also for a row of constant volume
+    (no exponent to fit: the residual is the centred pressure's)."""
+    x = np.arange(start_deg, -12.0, step_deg)
+    p = 1.0 * (geom.cylinder_volume_m3(x).max() / geom.cylinder_volume_m3(x)) ** n + 0.3
+    p = p + np.random.default_rng(7).normal(0.0, noise_bar, x.size)
+    grid = np.arange(-25.0, 15.0 + 1e-9, 1.0) + 0.37
+    v = geom.cylinder_volume_m3(x[None, :] - grid[:, None])
+    v = np.vstack([v, np.full(x.size, 4e-4)])
+    got = _polytropic_rss_grid(v, p)
+    assert got == [_polytropic_fit(row.copy(), p)[0] for row in v]
+    pc = p - p.mean()
+    assert got[-1] == float(pc @ pc) and got[-2] < got[-1]
 
 
 def test_binned_median_is_np_median_of_every_bin():
