@@ -315,13 +315,13 @@ def pressure_asymmetry(x_deg: np.ndarray, p_bar: np.ndarray) -> tuple[float, flo
     if i_pk - s - m - 1 < 0 or i_pk + s + m + 1 >= p_bar.size:
         return math.nan, math.nan
     u = np.arange(1, m + 1)
-    best, axis = math.inf, math.nan
-    for j in range(i_pk - s, i_pk + s + 1):
-        for half in (0, 1):  # axis on sample j, or between j and j + 1
-            r = p_bar[j + u] - p_bar[j + half - u]  # the pairs j + half/2 +- (u - half/2)
-            v = float(np.mean(r * r))
-            if v < best:
-                best, axis = v, float(x_deg[j]) + 0.5 * step * half
+    # every axis at once, in the order (sample j, then half-way to j + 1): row 2 (j - i_pk + s) + half
+    j = np.repeat(np.arange(i_pk - s, i_pk + s + 1), 2)
+    half = np.tile(np.array([0, 1]), 2 * s + 1)
+    r = p_bar[j[:, None] + u] - p_bar[(j + half)[:, None] - u]  # the pairs j + half/2 +- (u - half/2)
+    v = np.add.reduce(r * r, axis=1) / m  # each row's np.mean, bit for bit
+    k = int(np.argmin(v))  # the first smallest, as a strict "<" over the axes in order
+    best, axis = float(v[k]), float(x_deg[j[k]]) + 0.5 * step * int(half[k])
     span = p_bar[i_pk - s - m:i_pk + s + m + 1]
     rise = float(p_bar[i_pk] - span.min())
     return (math.sqrt(best) / rise if rise > 0 else math.nan), axis

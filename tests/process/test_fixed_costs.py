@@ -22,6 +22,7 @@ from crankpress.process.tdc import (
     _polytropic_rss_grid,
     bounded_minima,
     bounded_minimum,
+    pressure_asymmetry,
 )
 
 
@@ -114,6 +115,34 @@ def test_polytropic_rss_grid_is_polytropic_fit_of_every_row(geom, start_deg, ste
     assert got == [_polytropic_fit(row.copy(), p)[0] for row in v]
     pc = p - p.mean()
     assert got[-1] == float(pc @ pc) and got[-2] < got[-1]
+
+
+def _asymmetry_one_axis_at_a_time(x_deg, p_bar):
+    """pressure_asymmetry's search written axis by axis (the plain reference of the all-axes-at-once one)."""
+    step = float(x_deg[1] - x_deg[0])
+    i_pk = int(np.argmax(p_bar))
+    m, s = int(round(90.0 / step)), int(round(15.0 / step))
+    u = np.arange(1, m + 1)
+    best, axis = np.inf, np.nan
+    for j in range(i_pk - s, i_pk + s + 1):
+        for half in (0, 1):
+            r = p_bar[j + u] - p_bar[j + half - u]
+            v = float(np.mean(r * r))
+            if v < best:
+                best, axis = v, float(x_deg[j]) + 0.5 * step * half
+    return np.sqrt(best) / float(p_bar[i_pk] - p_bar[i_pk - s - m:i_pk + s + m + 1].min()), axis
+
+
+@pytest.mark.parametrize(("step_deg", "noise_bar", "tie"), [(1.0, 0.0, False), (1.0, 0.3, False), (0.5, 0.01, False),
+                                                            (0.2, 0.0, True), (1.0, 0.0, True)])
+def test_pressure_asymmetry_is_the_axis_by_axis_search(step_deg, noise_bar, tie):
+    """The asymmetry and axis of all axes at once are the axis-by-axis search's to the bit: fired and noisy
+    traces, and rounded ones whose residuals tie (the first smallest axis wins)."""
+    x = np.arange(-180.0, 180.0 + step_deg / 2, step_deg) + 0.3
+    p = 1.0 + 30.0 * np.exp(-((x - 4.0) / 40.0) ** 2) * (1.0 + 0.08 * (x > 4.0))
+    p = p + np.random.default_rng(3).normal(0.0, noise_bar, x.size)
+    p = np.round(p) if tie else p
+    assert pressure_asymmetry(x, p) == _asymmetry_one_axis_at_a_time(x, p)
 
 
 def test_binned_median_is_np_median_of_every_bin():
