@@ -34,6 +34,9 @@ STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
 #: The signal raised as KeyboardInterrupt in the running command (at most one per command).
 _raised: list[str] = []
 
+#: ``sys.unraisablehook`` before the command's work began (put back after it).
+_hook_before: list[Any] = []
+
 
 def interrupted_line(signal_name: str | None) -> str:
     """The stderr line of a command ended by ``signal_name``: ``interrupted`` (Ctrl-C) or
@@ -76,6 +79,23 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt(_raised[0])
 
 
+def _raise_again(signum: int, frame: FrameType | None) -> None:
+    """The timer of :func:`_swallowed`: raise the command's KeyboardInterrupt again."""
+    raise KeyboardInterrupt(_raised[0])
+
+
+def _swallowed(unraisable: Any) -> None:
+    """``sys.unraisablehook`` of a command at work: a KeyboardInterrupt raised where Python
+    cannot pass it on (a weakref callback inside an import, a ``__del__``, a ctypes callback of
+    numba's compiler) would be printed and lost, and the command would run on to status 0;
+    it is raised again 5 ms later instead (again, if that lands in such a place too)."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _raised and hasattr(signal, "setitimer"):
+        signal.signal(signal.SIGALRM, _raise_again)
+        signal.setitimer(signal.ITIMER_REAL, 0.005)
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def _install(handler: Any) -> dict[int, Any]:
     """``handler`` for every stop signal; returns the previous handlers (none outside the
     main thread, where Python does not let a handler be set)."""
@@ -95,6 +115,12 @@ def command_signals(phase: str, previous: dict[int, Any] | None = None) -> dict[
     ends at once. ``"done"`` (the process is exiting with its status): ignored.
     ``"restore"``: put ``previous`` back (``main`` called from Python, e.g. a test).
     """
+    if phase == "work":
+        if sys.unraisablehook is not _swallowed:
+            _hook_before[:] = [sys.unraisablehook]
+        sys.unraisablehook = _swallowed
+    elif sys.unraisablehook is _swallowed:
+        sys.unraisablehook = _hook_before[0] if _hook_before else sys.__unraisablehook__
     if phase == "restore":
         for s, h in (previous or {}).items():  # empty outside the main thread
             signal.signal(s, h)

@@ -129,3 +129,27 @@ def test_first_sigterm_ends_the_simulators_pre_roll(tmp_path):
     assert time.monotonic() - t0 < 5.0, stderr
     assert proc.returncode == 130 and "Traceback" not in stderr, stderr
     assert stderr.strip().splitlines()[-1].startswith("interrupted by SIGTERM"), stderr
+
+
+def test_an_interrupt_python_swallows_is_raised_again():
+    """A signal handled inside a ``__del__`` (or a weakref callback of an import, a ctypes callback):
+    Python prints its KeyboardInterrupt as "Exception ignored" and goes on; the command must still
+    end as interrupted, so it is raised again right after."""
+    from crankpress.cli.signals import command_signals
+
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler runs here, inside __del__
+
+    hook = sys.unraisablehook
+    previous = command_signals("work")
+    try:
+        with pytest.raises(KeyboardInterrupt) as caught:
+            Finalised()
+            for _ in range(100):  # 1 s: the interrupt must come back within it
+                time.sleep(0.01)
+        assert caught.value.args == ("SIGINT",)
+    finally:
+        command_signals("restore", previous)
+    assert sys.unraisablehook is hook  # the hook before the command's work is back
