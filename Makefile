@@ -15,15 +15,27 @@ UV_VERSION := 0.13.15
 
 .PHONY: demo test test-fast lint bench fuzz lock test-latest clean-venv
 
-$(STAMP): pyproject.toml requirements.lock
+# `make` installs ($(INSTALLED)), then writes the bytecode of crankpress's sources (an editable install
+# has none, and a read-only checkout could not write it later) and compiles every numba kernel ahead
+# (crankpress warm), so that the first run of a command takes as long as the second ($(STAMP)).
+# numba keys a cached kernel to its source file's time stamp: after an update that changes a kernel's
+# module, `make` (or a target below) runs warm again, without reinstalling.
+INSTALLED := $(VENV)/.pip-stamp
+KERNEL_SOURCES := $(wildcard acquire/*.py acquire/*/*.py process/*.py model/*.py)
+
+$(STAMP): $(INSTALLED) $(KERNEL_SOURCES)
+	$(BIN)/python -m compileall -q core acquire process model viz
+	$(BIN)/crankpress warm
+	touch $(STAMP)
+
+$(INSTALLED): pyproject.toml requirements.lock
 	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --no-deps -r requirements.lock
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
-	$(BIN)/crankpress warm
-	touch $(STAMP)
+	touch $(INSTALLED)
 
 demo: $(STAMP)
 	$(BIN)/crankpress demo
@@ -44,7 +56,7 @@ test-fast: $(STAMP)
 # mypy checks the package as it is installed (crankpress.*), not the repository's folder names:
 # the package-dir mapping of pyproject.toml is laid out as symlinks in $(VENV)/mypy-src.
 MYPY_SRC := $(VENV)/mypy-src
-lint: $(STAMP)
+lint: $(INSTALLED)
 	$(BIN)/ruff check .
 	rm -rf $(MYPY_SRC) && mkdir -p $(MYPY_SRC)/crankpress
 	for f in core/*.py core/py.typed core/recording core/cli; do ln -s "$(CURDIR)/$$f" $(MYPY_SRC)/crankpress/; done

@@ -46,6 +46,11 @@ def add_warm(sub: argparse._SubParsersAction) -> None:
     add_quiet(p)
 
 
+#: The simulated test bed of the one-cylinder steps (``one.toml`` in the folder of :func:`warm_steps`):
+#: a cylinder count and channel set other than 3 + manifold take other kernels (and no manifold, other pegging).
+ONE_CYLINDER_TOML = '[engine]\nn_cylinders = 1\nfiring_tdc_deg = [0.0]\n\n[adc]\nchannels = ["p_cyl1"]\n'
+
+
 def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
     """``(label, argv)`` of the commands ``warm`` runs, in order, writing into ``folder``: every
     kernel a command of the README's tour and of docs/tutorial.md uses is called by one of them."""
@@ -62,6 +67,15 @@ def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
         ("tdc --fired", ["tdc", f"{d}/fired.mcap", "--encoder", f"{d}/encoder.json", "--fired"]),
         ("record a tooth wheel", ["record", "--source", "sim-teeth", "--cycles", "20", "-o", f"{d}/teeth.mcap"]),
         ("process a tooth wheel", ["process", f"{d}/teeth.mcap", "-o", f"{d}/teeth_p.mcap"]),
+        ("record tooth times over CAN", ["record", "--source", "sim-teeth", "--can", "--cycles", "12",
+                                         "-o", f"{d}/teeth_can.mcap"]),
+        ("process tooth times over CAN", ["process", f"{d}/teeth_can.mcap", "-o", f"{d}/teeth_can_p.mcap"]),
+        ("process, polytropic pegging", ["process", f"{d}/fired.mcap", "--pegging", "polytropic",
+                                         "-o", f"{d}/fired_poly.mcap"]),
+        ("process, two-point pegging", ["process", f"{d}/fired.mcap", "--pegging", "two_point",
+                                        "-o", f"{d}/fired_2pt.mcap"]),
+        ("record one cylinder", ["record", "--config", f"{d}/one.toml", "--cycles", "20", "-o", f"{d}/one.mcap"]),
+        ("process one cylinder", ["process", f"{d}/one.mcap", "-o", f"{d}/one_p.mcap"]),
         ("train", ["train", f"{d}/fired_p.mcap", "-o", f"{d}/model", "--epochs", "2", "--train-cycles", "10",
                    "--val-cycles", "5", "--gap", "0"]),
         ("predict", ["predict", "--model", f"{d}/model.json", f"{d}/fired_p.mcap", "-o", f"{d}/pred.mcap"]),
@@ -117,6 +131,7 @@ def run_warm(args: argparse.Namespace) -> int:
           flush=True)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="crankpress-warm-") as tmp:
+        Path(tmp, "one.toml").write_text(ONE_CYLINDER_TOML)
         steps = warm_steps(Path(tmp))
         with bar(len(steps), "warming", "steps", quiet=args.quiet) as shown:
             for label, argv in steps:
