@@ -3,7 +3,11 @@
 Each command runs in a fresh Python process, once on a short recording and once on one
 ``--factor`` times longer (default 10x); the process reports its own peak resident set
 size (``ru_maxrss``). Streaming means the long run needs no more memory than the short
-one: the target is a ratio of at most 1.15 for both commands.
+one: the target is a ratio of at most 1.15 for both commands. Then the figure to compare
+between versions: the peak RSS of the command ``crankpress process`` of the nominal 48 s
+recording (400 cycles, recorded by ``crankpress record``), as its parent sees it
+(``getrusage(RUSAGE_CHILDREN)``); a change to the processing (threads, queues, buffers)
+should not raise it.
 
     python bench/bench_memory.py [--cycles 200] [--factor 10]
 """
@@ -15,6 +19,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from bench_cli import crankpress_command  # bench/ is the script's folder, first on sys.path
 
 RECORD = """
 import resource, sys
@@ -29,6 +35,12 @@ import resource, sys
 from crankpress.process.offline import process_recording
 process_recording(sys.argv[1], sys.argv[2], progress=False)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+COMMAND = """
+import resource, subprocess, sys
+subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
 """
 
 BASELINE = """
@@ -66,6 +78,13 @@ def main() -> None:
                   f"{(long - base) / max(short - base, 1e-9):5.2f}x")
         worst = max(long / short for _, short, long in rows)
         print(f"worst ratio {worst:.2f} (target <= 1.15): {'met' if worst <= 1.15 else 'NOT met'}")
+        cp = crankpress_command()
+        nominal, out = Path(d) / "nominal.mcap", Path(d) / "nominal_p.mcap"
+        subprocess.run([*cp, "record", "--rpm", "1000", "--load", "10", "--cycles", "400", "-o", str(nominal), "-q"],
+                       check=True, stdout=subprocess.DEVNULL)
+        peak = peak_mib(COMMAND, *cp, "process", nominal, "-o", out, "-q")
+        print(f"crankpress process of the 48 s recording (400 cycles): peak RSS {peak:.0f} MiB "
+              f"({peak - base:.0f} MiB above the imports)")
 
 
 if __name__ == "__main__":
