@@ -4,8 +4,9 @@ numba compiles a kernel the first time it is called with given argument types an
 machine code in its on-disk cache (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
 every kernel of crankpress is ``cache=True``. ``warm`` runs the commands themselves on a small
 simulated test bed in a temporary folder (a coast-down, a fired and a motored test point, a
-tooth wheel, a model of a few epochs), so that exactly the kernels and argument types a real
-run uses are compiled; ``make`` runs it once after installing.
+tooth wheel, tooth times over CAN, the polytropic and two-point pegging, a one-cylinder engine,
+a model of a few epochs), so that exactly the kernels and argument types a real run uses are
+compiled; ``make`` runs it after installing and after an update of a kernel's module.
 """
 
 from __future__ import annotations
