@@ -22,6 +22,12 @@ UV_VERSION := 0.13.15
 # module, `make` (or a target below) runs warm again, without reinstalling.
 INSTALLED := $(VENV)/.pip-stamp
 KERNEL_SOURCES := $(wildcard acquire/*.py acquire/*/*.py process/*.py model/*.py)
+# a checkout installed by an older Makefile has $(STAMP) but no $(INSTALLED): its $(STAMP)'s time stands for it
+ifneq ($(wildcard $(STAMP)),)
+ifeq ($(wildcard $(INSTALLED)),)
+$(shell touch -r $(STAMP) $(INSTALLED))
+endif
+endif
 
 $(STAMP): $(INSTALLED) $(KERNEL_SOURCES)
 	$(BIN)/python -m compileall -q core acquire process model viz

@@ -35,7 +35,8 @@ def _touch(path: Path, t_s: float) -> None:
 
 def _planned(tree: Path) -> str:
     """The commands ``make`` (the default goal) would run, not run (``make -n``)."""
-    done = subprocess.run(["make", "-n", "-C", str(tree)], capture_output=True, text=True, check=True)
+    done = subprocess.run(["make", "-n", "--no-print-directory", "-C", str(tree)],
+                          capture_output=True, text=True, check=True)
     return done.stdout
 
 
@@ -51,6 +52,18 @@ def test_make_runs_warm_again_when_a_kernel_module_changed(tmp_path):
     planned = _planned(tree)
     assert "crankpress warm" in planned and "compileall" in planned
     assert "pip install" not in planned  # warm again, without reinstalling
+
+
+def test_make_keeps_a_checkout_installed_by_the_older_makefile(tmp_path):
+    tree = _tree(tmp_path)  # installed and warmed before the install had a stamp of its own
+    now = time.time()
+    for name in ("pyproject.toml", "requirements.lock", "process/pressure.py"):
+        _touch(tree / name, now - 100)
+    _touch(tree / ".venv/.installed-stamp", now - 40)
+    assert "is up to date" in _planned(tree)  # neither reinstalled nor warmed again
+    _touch(tree / "requirements.lock", now - 10)  # the pins changed since: reinstalled, then warmed
+    planned = _planned(tree)
+    assert "pip install" in planned and "crankpress warm" in planned
 
 
 def test_make_installs_then_writes_bytecode_and_warms_once(tmp_path):
