@@ -99,3 +99,20 @@ def test_bench_cli_zstd_baseline_decompresses_every_chunk(tmp_path):
     with path.open("rb") as f:
         sizes = [r.uncompressed_size for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
     assert chunks == len(sizes) >= 1 and out == sum(sizes) > 0
+
+
+def test_warm_steps_parse_and_the_one_cylinder_bed_is_one_cylinder(tmp_path):
+    """Every step of ``crankpress warm`` is a command line its parser takes (a refused option would
+    stop `make`), and the one-cylinder bed it records is one cylinder with one pressure channel."""
+    from crankpress.acquire.sim.config import SimConfig
+    from crankpress.cli import build_parser
+    from crankpress.cli.warm import ONE_CYLINDER_TOML, warm_steps
+
+    (tmp_path / "one.toml").write_text(ONE_CYLINDER_TOML)
+    cfg = SimConfig.from_toml(tmp_path / "one.toml")
+    assert cfg.engine.n_cylinders == 1 and tuple(cfg.adc.channels) == ("p_cyl1",)
+    steps = warm_steps(tmp_path)
+    for label, argv in steps:
+        assert build_parser(argv[0]).parse_args(argv).command == argv[0], label
+    pegging = {argv[argv.index("--pegging") + 1] for _, argv in steps if "--pegging" in argv}
+    assert pegging == {"polytropic", "two_point"}
