@@ -23,7 +23,8 @@ from typing import Any
 
 from .options import add_command, add_quiet
 
-__all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "COMMANDS"]
+__all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "compile_volts_variants", "warm_sampled_edges",
+           "COMMANDS"]
 
 #: How long ``warm`` takes with an empty cache on a 2-core machine, s (what it says it will take):
 #: 84 s measured in a fresh clone's `make` (CI), more on a loaded machine.
@@ -105,6 +106,34 @@ def package_kernels() -> list[Any]:
     return list(found.values())
 
 
+def warm_sampled_edges() -> None:
+    """Call the edge finders of an import of sampled encoder signals (a scope's or a CSV export's
+    pulses, ``acquire/sampled_edges.py``) once, on a short sine: their kernels are compiled too."""
+    import numpy as np
+
+    from ..acquire.sampled_edges import extract_edges, extract_edges_auto
+
+    x = np.sin(np.arange(2000) * 0.06)
+    extract_edges(x, 1e5, -0.5, 0.5)
+    extract_edges_auto(x, 1e5)
+
+
+def compile_volts_variants(kernels: list[Any]) -> int:
+    """Compile, beside each signature with int16 arrays (ADC codes) that ``kernels`` were called
+    with in this process, the same signature with float64 arrays: a CSV or scope export's
+    pressures are imported as volts. Returns the number of signatures compiled or loaded."""
+    from numba.core import types
+
+    done = 0
+    for kernel in kernels:
+        for sig in list(kernel.signatures):
+            if any(isinstance(a, types.Array) and a.dtype == types.int16 for a in sig):
+                kernel.compile(tuple(a.copy(dtype=types.float64) if isinstance(a, types.Array) and
+                                     a.dtype == types.int16 else a for a in sig))
+                done += 1
+    return done
+
+
 def cache_location() -> str:
     """Where numba keeps the compiled kernels: ``NUMBA_CACHE_DIR``, else beside the sources."""
     where = os.environ.get("NUMBA_CACHE_DIR")
@@ -149,6 +178,8 @@ def run_warm(args: argparse.Namespace) -> int:
                           f"{last}", file=sys.stderr)
                     return 2
                 shown.update(1)
+    warm_sampled_edges()
+    compile_volts_variants(package_kernels())
     print(f"warm: done in {seconds(time.perf_counter() - t0)}; the commands now start without compiling")
     return 0
 

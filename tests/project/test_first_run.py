@@ -116,3 +116,36 @@ def test_warm_steps_parse_and_the_one_cylinder_bed_is_one_cylinder(tmp_path):
         assert build_parser(argv[0]).parse_args(argv).command == argv[0], label
     pegging = {argv[argv.index("--pegging") + 1] for _, argv in steps if "--pegging" in argv}
     assert pegging == {"polytropic", "two_point"}
+
+
+def test_warm_compiles_the_volts_variant_of_a_codes_kernel():
+    """A kernel called with int16 ADC codes gets its float64 twin compiled (an import's volts),
+    and the twin gives the same numbers."""
+    import numba
+    import numpy as np
+
+    from crankpress.cli.warm import compile_volts_variants
+
+    @numba.njit
+    def scaled_sum(codes, gain):
+        total = 0.0
+        for i in range(codes.shape[0]):
+            total += codes[i] * gain
+        return total
+
+    codes = np.arange(-5, 6, dtype=np.int16)
+    assert scaled_sum(codes, 0.5) == 0.0
+    assert compile_volts_variants([scaled_sum]) == 1
+    dtypes = sorted(str(sig[0].dtype) for sig in scaled_sum.signatures)
+    assert dtypes == ["float64", "int16"]
+    volts = np.array([1.0, 2.0, 4.5])
+    assert scaled_sum(volts, 2.0) == 15.0 and len(scaled_sum.signatures) == 2  # no third compilation
+
+
+def test_warm_calls_the_edge_finders_of_a_sampled_signal_import():
+    from crankpress.acquire.sampled_edges import _rising_crossings, _rising_crossings_auto
+    from crankpress.cli.warm import warm_sampled_edges
+
+    warm_sampled_edges()
+    for kernel in (_rising_crossings, _rising_crossings_auto):
+        assert [str(sig[0]) for sig in kernel.signatures] == ["array(float64, 1d, C)"]
