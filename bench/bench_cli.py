@@ -20,10 +20,11 @@ Each row shows the wall time, the CPU time of the process (user + system, from
 time), the ratios to ``python -c pass`` and to ``import numpy``, and the import budget of one
 extra run under ``python -X importtime`` (self time per top-level package, the largest first).
 
-The first-run row: with an empty ``NUMBA_CACHE_DIR`` and an empty ``PYTHONPYCACHEPREFIX`` (a
-fresh clone's state), ``crankpress warm`` (what ``make`` runs), then the first and the second
-``process`` of the 5 s recording; the first/second ratio of wall and CPU time against the
-target, and any compile notice the first run printed (there should be none).
+The first-run row: with an empty ``NUMBA_CACHE_DIR``, ``PYTHONPYCACHEPREFIX`` and
+``CRANKPRESS_CACHE_DIR`` (a fresh clone's state: kernels, bytecode, filter designs),
+``crankpress warm`` (what ``make`` runs), then the first and the second ``process`` of the 5 s
+recording; the first/second ratio of wall and CPU time against the target, and any compile
+notice the first run printed (there should be none).
 
 Targets, printed with met / NOT met: ``--version`` and ``--help`` <= 0.3 s, ``process`` of the
 48 s recording <= 1.5 s wall, the first run within 1.5x the second.
@@ -165,9 +166,11 @@ def prepare(cp: list[str], env: dict[str, str], work: Path) -> None:
 
 def first_run(cp: list[str], env: dict[str, str], work: Path) -> tuple[Run, Run, Run]:
     """``warm``, then the first and the second ``process`` of the 5 s recording, with an empty
-    numba cache and an empty bytecode cache (``NUMBA_CACHE_DIR``, ``PYTHONPYCACHEPREFIX``)."""
+    numba cache, bytecode cache and filter-design cache (``NUMBA_CACHE_DIR``, ``PYTHONPYCACHEPREFIX``,
+    ``CRANKPRESS_CACHE_DIR``)."""
     fresh = env | {"NUMBA_CACHE_DIR": str(work / "first-run" / "numba"),
-                   "PYTHONPYCACHEPREFIX": str(work / "first-run" / "pyc")}
+                   "PYTHONPYCACHEPREFIX": str(work / "first-run" / "pyc"),
+                   "CRANKPRESS_CACHE_DIR": str(work / "first-run" / "designs")}
     warm = timed([*cp, "warm", "-q"], fresh, work)
     process = [*cp, "process", "short.mcap", "-o", "first_run.mcap", "--overwrite", "-q"]
     return warm, timed(process, fresh, work), timed(process, fresh, work)
@@ -232,8 +235,9 @@ def main(argv: list[str] | None = None) -> int:
         load_before = os.getloadavg()[0]
         warm, first, second = first_run(cp, env, work)
         notices = compile_notices(first.stderr)
-        print(f"first run after make (empty NUMBA_CACHE_DIR and PYTHONPYCACHEPREFIX; load average "
-              f"{load_before:.2f} before, {os.getloadavg()[0]:.2f} after): crankpress warm {warm.wall_s:.1f} s "
+        print(f"first run after make (empty NUMBA_CACHE_DIR, PYTHONPYCACHEPREFIX, CRANKPRESS_CACHE_DIR; "
+              f"load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after): "
+              f"crankpress warm {warm.wall_s:.1f} s "
               f"(cpu {warm.cpu_s:.1f} s), then process (5 s) first {first.wall_s:.3f} s (cpu {first.cpu_s:.3f}), "
               f"second {second.wall_s:.3f} s (cpu {second.cpu_s:.3f}); compile notices in the first run: "
               f"{'; '.join(notices) if notices else 'none'}")
