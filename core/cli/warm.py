@@ -184,8 +184,9 @@ def run_warm(args: argparse.Namespace) -> int:
                           f"{last}", file=sys.stderr)
                     return 2
                 shown.update(1)
-    warm_sampled_edges()
-    compile_volts_variants(package_kernels())
+    with _captured():  # the kernels' own "compiling" notes: warm is saying it already
+        warm_sampled_edges()
+        compile_volts_variants(package_kernels())
     print(f"warm: done in {seconds(time.perf_counter() - t0)}; the commands now start without compiling")
     return 0
 
