@@ -4,10 +4,11 @@ numba compiles a kernel the first time it is called with given argument types an
 machine code in its on-disk cache (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
 every kernel of crankpress is ``cache=True``. ``warm`` runs the commands themselves on a small
 simulated test bed in a temporary folder (a coast-down, a fired and a motored test point, a
-tooth wheel, a model of a few epochs), so that exactly the kernels and argument types a real
-run uses are compiled; ``make`` runs it once after installing. The same runs leave the filter
-designs of ``process`` and ``tdc`` in the design cache (:mod:`crankpress.process.design_cache`),
-so that they start without importing scipy.
+tooth wheel, tooth times over CAN, the polytropic and two-point pegging, a one-cylinder engine,
+a model of a few epochs), so that exactly the kernels and argument types a real run uses are
+compiled; ``make`` runs it after installing and after an update of a kernel's module. The same
+runs leave the filter designs of ``process`` and ``tdc`` in the design cache
+(:mod:`crankpress.process.design_cache`), so that they start without importing scipy.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from typing import Any
 
 from .options import add_command, add_quiet
 
-__all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "COMMANDS"]
+__all__ = ["add_warm", "run_warm", "warm_steps", "package_kernels", "compile_volts_variants", "warm_sampled_edges",
+           "COMMANDS"]
 
 #: How long ``warm`` takes with an empty cache on a 2-core machine, s (what it says it will take):
 #: 84 s measured in a fresh clone's `make` (CI), more on a loaded machine.
@@ -50,6 +52,11 @@ def add_warm(sub: argparse._SubParsersAction) -> None:
     add_quiet(p)
 
 
+#: The simulated test bed of the one-cylinder steps (``one.toml`` in the folder of :func:`warm_steps`):
+#: a cylinder count and channel set other than 3 + manifold take other kernels (and no manifold, other pegging).
+ONE_CYLINDER_TOML = '[engine]\nn_cylinders = 1\nfiring_tdc_deg = [0.0]\n\n[adc]\nchannels = ["p_cyl1"]\n'
+
+
 def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
     """``(label, argv)`` of the commands ``warm`` runs, in order, writing into ``folder``: every
     kernel a command of the README's tour and of docs/tutorial.md uses is called by one of them."""
@@ -66,6 +73,15 @@ def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
         ("tdc --fired", ["tdc", f"{d}/fired.mcap", "--encoder", f"{d}/encoder.json", "--fired"]),
         ("record a tooth wheel", ["record", "--source", "sim-teeth", "--cycles", "20", "-o", f"{d}/teeth.mcap"]),
         ("process a tooth wheel", ["process", f"{d}/teeth.mcap", "-o", f"{d}/teeth_p.mcap"]),
+        ("record tooth times over CAN", ["record", "--source", "sim-teeth", "--can", "--cycles", "12",
+                                         "-o", f"{d}/teeth_can.mcap"]),
+        ("process tooth times over CAN", ["process", f"{d}/teeth_can.mcap", "-o", f"{d}/teeth_can_p.mcap"]),
+        ("process, polytropic pegging", ["process", f"{d}/fired.mcap", "--pegging", "polytropic",
+                                         "-o", f"{d}/fired_poly.mcap"]),
+        ("process, two-point pegging", ["process", f"{d}/fired.mcap", "--pegging", "two_point",
+                                        "-o", f"{d}/fired_2pt.mcap"]),
+        ("record one cylinder", ["record", "--config", f"{d}/one.toml", "--cycles", "20", "-o", f"{d}/one.mcap"]),
+        ("process one cylinder", ["process", f"{d}/one.mcap", "-o", f"{d}/one_p.mcap"]),
         ("train", ["train", f"{d}/fired_p.mcap", "-o", f"{d}/model", "--epochs", "2", "--train-cycles", "10",
                    "--val-cycles", "5", "--gap", "0"]),
         ("predict", ["predict", "--model", f"{d}/model.json", f"{d}/fired_p.mcap", "-o", f"{d}/pred.mcap"]),
@@ -92,6 +108,34 @@ def package_kernels() -> list[Any]:
                 if isinstance(value, CPUDispatcher) and value.py_func.__module__ == info.name:
                     found[id(value)] = value
     return list(found.values())
+
+
+def warm_sampled_edges() -> None:
+    """Call the edge finders of an import of sampled encoder signals (a scope's or a CSV export's
+    pulses, ``acquire/sampled_edges.py``) once, on a short sine: their kernels are compiled too."""
+    import numpy as np
+
+    from ..acquire.sampled_edges import extract_edges, extract_edges_auto
+
+    x = np.sin(np.arange(2000) * 0.06)
+    extract_edges(x, 1e5, -0.5, 0.5)
+    extract_edges_auto(x, 1e5)
+
+
+def compile_volts_variants(kernels: list[Any]) -> int:
+    """Compile, beside each signature with int16 arrays (ADC codes) that ``kernels`` were called
+    with in this process, the same signature with float64 arrays: a CSV or scope export's
+    pressures are imported as volts. Returns the number of signatures compiled or loaded."""
+    from numba.core import types
+
+    done = 0
+    for kernel in kernels:
+        for sig in list(kernel.signatures):
+            if any(isinstance(a, types.Array) and a.dtype == types.int16 for a in sig):
+                kernel.compile(tuple(a.copy(dtype=types.float64) if isinstance(a, types.Array) and
+                                     a.dtype == types.int16 else a for a in sig))
+                done += 1
+    return done
 
 
 def cache_location() -> str:
@@ -123,6 +167,7 @@ def run_warm(args: argparse.Namespace) -> int:
           flush=True)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="crankpress-warm-") as tmp:
+        Path(tmp, "one.toml").write_text(ONE_CYLINDER_TOML)
         steps = warm_steps(Path(tmp))
         with bar(len(steps), "warming", "steps", quiet=args.quiet) as shown:
             for label, argv in steps:
@@ -139,6 +184,9 @@ def run_warm(args: argparse.Namespace) -> int:
                           f"{last}", file=sys.stderr)
                     return 2
                 shown.update(1)
+    with _captured():  # the kernels' own "compiling" notes: warm is saying it already
+        warm_sampled_edges()
+        compile_volts_variants(package_kernels())
     print(f"warm: done in {seconds(time.perf_counter() - t0)}; the commands now start without compiling")
     return 0
 
