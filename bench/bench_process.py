@@ -38,7 +38,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process import pipeline as P
 from crankpress.process.calibration import calibrate_from_blocks
 from crankpress.process.coalesce import coalesce
-from crankpress.process.offline import COALESCE_S, process_file
+from crankpress.process.offline import COALESCE_S, process_file, raw_runs
 from crankpress.recording.blocks import CounterBlock
 from crankpress.recording.info import RecordingInfo
 from crankpress.recording.reader import open_recording
@@ -61,6 +61,12 @@ def read_and_process(path, encoder, dst, overlap: bool) -> int:
     that the command calls, into a derived file."""
     summary = process_file(path, dst, encoder=encoder, overwrite=True, overlap=overlap)
     return sum(summary.counts.values())
+
+
+def read_and_chain(path, cfg) -> int:
+    """The reading (in the reader thread, :func:`~crankpress.process.offline.raw_runs`) and the chain of
+    ``crankpress process``, without writing a derived file: what (b) measured before it included the writing."""
+    return sum(1 for _ in P.run(raw_runs(open_recording(path), RAW_TOPICS), cfg))
 
 
 def paired_times(*fns, repeat: int) -> tuple[list, ...]:
@@ -197,9 +203,13 @@ def main() -> None:
         read_only(path)
         read_and_process(path, encoder, dst, overlap=False)
         read_and_process(path, encoder, dst, overlap=True)
-        reads, seqs, fulls, _, cpu_seqs, cpu_fulls, _, main_seqs, main_fulls = paired_times(
+        read_and_chain(path, cfg)
+        reads, seqs, fulls, chains, _, cpu_seqs, cpu_fulls, _, _, main_seqs, main_fulls, _ = paired_times(
             lambda: read_only(path), lambda: read_and_process(path, encoder, dst, overlap=False),
-            lambda: read_and_process(path, encoder, dst, overlap=True), repeat=args.repeat)
+            lambda: read_and_process(path, encoder, dst, overlap=True), lambda: read_and_chain(path, cfg),
+            repeat=args.repeat)
+        t_chain = statistics.median(chains)
+        ratio_chain = statistics.median(c / a for a, c in zip(reads, chains))
         t_read, t_seq, t_full = statistics.median(reads), statistics.median(seqs), statistics.median(fulls)
         ratio = statistics.median(b / a for a, b in zip(reads, fulls))
         ratio_seq = statistics.median(b / a for a, b in zip(reads, seqs))
@@ -227,6 +237,8 @@ def main() -> None:
           f"CPU {statistics.median(cpu_fulls):.3f} s   (b)/(a) {ratio:.2f}")
     print(f"    overlapped / one thread, median of {args.repeat} pairs: "
           f"{statistics.median(f / q for q, f in zip(seqs, fulls)):.2f}")
+    print(f"    read + process, no derived file written: {t_chain:7.3f} s   -> {duration / t_chain:6.1f}x real time   "
+          f"(b)/(a) {ratio_chain:.2f}")
     print(f"    processing only (blocks in RAM): {t_mem:7.3f} s   -> {duration / t_mem:6.1f}x real time")
     print(f"    live, in the source's 0.1 s blocks: {t_live:7.3f} s   -> {duration / t_live:6.1f}x real time")
     print("stage split (s, one instrumented in-memory run over the offline runs; _cycle_outputs includes "
