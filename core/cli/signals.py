@@ -37,6 +37,12 @@ _raised: list[str] = []
 #: ``sys.unraisablehook`` before the command's work began (put back after it).
 _hook_before: list[Any] = []
 
+#: Whether the command is at work (a swallowed KeyboardInterrupt is raised again only then).
+_at_work: list[bool] = [False]
+
+#: SIGALRM's handler before :func:`_swallowed` set its timer (put back when the command ends).
+_alarm_before: list[Any] = []
+
 
 def interrupted_line(signal_name: str | None) -> str:
     """The stderr line of a command ended by ``signal_name``: ``interrupted`` (Ctrl-C) or
@@ -85,15 +91,26 @@ def _raise_again(signum: int, frame: FrameType | None) -> None:
 
 
 def _swallowed(unraisable: Any) -> None:
-    """``sys.unraisablehook`` of a command at work: a KeyboardInterrupt raised where Python
-    cannot pass it on (a weakref callback inside an import, a ``__del__``, a ctypes callback of
-    numba's compiler) would be printed and lost, and the command would run on to status 0;
-    it is raised again 5 ms later instead (again, if that lands in such a place too)."""
-    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _raised and hasattr(signal, "setitimer"):
-        signal.signal(signal.SIGALRM, _raise_again)
+    """``sys.unraisablehook`` of a command: a KeyboardInterrupt raised where Python cannot pass it
+    on (a weakref callback inside an import, a ``__del__``, a ctypes callback of numba's compiler)
+    would be printed and lost, and the command would run on to status 0; while the command works it
+    is raised again 5 ms later instead (again, if that lands in such a place too). Once a stop
+    signal came, the other exceptions Python cannot pass on are not printed either: they come from
+    objects the interrupt left half made (an llvmlite handle whose constructor it cut, finalised
+    later). Before any signal, the hook of before the command prints them."""
+    if not _raised:
+        (_hook_before[0] if _hook_before else sys.__unraisablehook__)(unraisable)
+    elif isinstance(unraisable.exc_value, KeyboardInterrupt) and _at_work[0] and hasattr(signal, "setitimer"):
+        if not _alarm_before:  # armed once; a re-raise swallowed again only sets the timer again
+            _alarm_before.append(signal.signal(signal.SIGALRM, _raise_again))
         signal.setitimer(signal.ITIMER_REAL, 0.005)
-        return
-    sys.__unraisablehook__(unraisable)
+
+
+def _cancel_raise_again() -> None:
+    """Stop a pending :func:`_swallowed` timer and put SIGALRM's handler back (the command is over)."""
+    if _alarm_before:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, _alarm_before.pop())
 
 
 def _install(handler: Any) -> dict[int, Any]:
@@ -115,12 +132,16 @@ def command_signals(phase: str, previous: dict[int, Any] | None = None) -> dict[
     ends at once. ``"done"`` (the process is exiting with its status): ignored.
     ``"restore"``: put ``previous`` back (``main`` called from Python, e.g. a test).
     """
+    _at_work[0] = phase == "work"
     if phase == "work":
         if sys.unraisablehook is not _swallowed:
             _hook_before[:] = [sys.unraisablehook]
         sys.unraisablehook = _swallowed
-    elif sys.unraisablehook is _swallowed:
-        sys.unraisablehook = _hook_before[0] if _hook_before else sys.__unraisablehook__
+    else:
+        _cancel_raise_again()
+        # a process exiting after a signal keeps the quiet hook (its half-made objects are finalised at exit)
+        if sys.unraisablehook is _swallowed and not (phase == "done" and _raised):
+            sys.unraisablehook = _hook_before[0] if _hook_before else sys.__unraisablehook__
     if phase == "restore":
         for s, h in (previous or {}).items():  # empty outside the main thread
             signal.signal(s, h)

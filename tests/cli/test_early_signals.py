@@ -153,3 +153,30 @@ def test_an_interrupt_python_swallows_is_raised_again():
     finally:
         command_signals("restore", previous)
     assert sys.unraisablehook is hook  # the hook before the command's work is back
+
+
+def test_after_a_signal_the_half_made_objects_it_leaves_are_not_printed(capsys):
+    """An exception Python cannot pass on (a ``__del__`` of an object whose constructor the
+    interrupt cut) is not printed once a stop signal came, and is printed before one."""
+    from crankpress.cli import signals
+
+    class HalfMade:
+        def __del__(self):
+            raise AttributeError("'PipelineTuningOptions' object has no attribute '_as_parameter_'")
+
+    hook = sys.unraisablehook
+    previous = signals.command_signals("work")
+    try:
+        sys.unraisablehook = signals._swallowed  # pytest's own hook would record it instead of printing
+        signals._hook_before[:] = [sys.__unraisablehook__]
+        HalfMade()
+        before = capsys.readouterr().err
+        signals._raised.append("SIGTERM")
+        HalfMade()
+        after = capsys.readouterr().err
+    finally:
+        signals._raised.clear()
+        signals.command_signals("restore", previous)
+        sys.unraisablehook = hook
+    assert "_as_parameter_" in before
+    assert after == ""

@@ -104,8 +104,10 @@ def display(tmp_path_factory):
         runtime = home / "runtime"
         runtime.mkdir(mode=0o700)
         env = {k: v for k, v in os.environ.items() if k not in ("WAYLAND_DISPLAY",)}
+        # RUST_LOG=error: the viewer shows its warnings and infos as toasts over the top-right views
+        # (in a container, on a software rasteriser); they would hide the panels the tests look at
         env.update(DISPLAY=f":{n}", XDG_RUNTIME_DIR=str(runtime), XDG_CONFIG_HOME=str(home / "config"),
-                   XDG_DATA_HOME=str(home / "data"), XDG_CACHE_HOME=str(home / "cache"))
+                   XDG_DATA_HOME=str(home / "data"), XDG_CACHE_HOME=str(home / "cache"), RUST_LOG="error")
         yield env
     finally:
         stop_group(proc)
