@@ -268,15 +268,19 @@ def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, 
 def band_metadata(bundle: Bundle, method: EstimatorKey, max_band_pct: float, wide: int) -> dict[str, Any]:
     """The ``prediction.band`` metadata: ``format``, ``source`` (``"validation cycles"``, or ``"none"``
     for a model trained without the calibration), ``method``, ``cycles`` (validation cycles),
-    ``confidence``, ``sigma`` (the calibrated 1-sigmas), ``map_term`` (whether the model's map
-    term adds to them), ``sigmas`` (the band's half width in sigmas), ``max_band_pct`` and
-    ``wide_cycles``."""
-    from .uncertainty import BAND_SIGMAS, CONFIDENCE, FIGURES, FORMAT, MAP_KEY, sigma_of
+    ``confidence``, ``sigma`` (the calibrated 1-sigmas, pooled over the trained points),
+    ``per_point`` (whether the cycle term is interpolated between the trained points' own sigmas),
+    ``map_term`` (whether the model's map term adds to them), ``sigmas`` (the band's half width in
+    sigmas), ``max_band_pct`` and ``wide_cycles``."""
+    from .uncertainty import BAND_SIGMAS, CONFIDENCE, COVERAGE, FIGURES, FORMAT, MAP_KEY, UNCERTAINTY_KEY, sigma_of
 
     cal = sigma_of(bundle.provenance, label_of(method))
+    written = (bundle.provenance.get(UNCERTAINTY_KEY) or {}).get("format")  # 1: the chi-square bound of CONFIDENCE
     return {"format": FORMAT, "source": "validation cycles" if cal is not None else "none",
             "method": label_of(method), "cycles": cal["cycles"] if cal is not None else 0,
-            "confidence": CONFIDENCE, "sigma": {f: cal[f] for f in FIGURES} if cal is not None else None,
+            "confidence": CONFIDENCE if written == 1 else COVERAGE,
+            "sigma": {f: cal[f] for f in FIGURES} if cal is not None else None,
+            "per_point": cal is not None and "points" in cal,
             "map_term": bundle.provenance.get(MAP_KEY) is not None, "sigmas": BAND_SIGMAS,
             "max_band_pct": max_band_pct, "wide_cycles": wide}
 

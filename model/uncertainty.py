@@ -2,12 +2,15 @@
 
 Three figures per cycle and cylinder (:data:`FIGURES`): Pmax in % of Pmax, the angle of Pmax
 in deg, the net IMEP in % of the net IMEP. For each estimator of a bundle, ``train`` stores
-the RMS of its errors on the validation cycles (cycles that neither trained nor test; the
-RMS includes the bias), inflated for the few cycles it rests on (:func:`inflation`), as
-plain JSON under ``provenance["uncertainty"]`` (:func:`calibrate`, :func:`calibrate_points`).
-An optional map term (``provenance["map_uncertainty"]``, written by the map check) grows
-with the distance of a cycle's speed and load from the trained points (:func:`map_sigma`);
-the two add in quadrature (:func:`cycle_sigma`). ``predict`` writes the 2-sigma half widths
+the 1-sigma of its errors on the validation cycles (cycles that neither trained nor test):
+half the band that holds :data:`COVERAGE` of a new error of their mean and spread, widened for
+the few cycles it rests on (:func:`prediction_sigma`), pooled and, with several trained
+points, per point (:func:`calibrate`, :func:`calibrate_points`), as plain JSON under
+``provenance["uncertainty"]``. A cycle's cycle term is interpolated between the points' sigmas
+at its speed and load (:func:`point_sigma`). An optional map term
+(``provenance["map_uncertainty"]``, written by the map check) grows with the distance of a
+cycle's speed and load from the trained points (:func:`map_sigma`); the two add in quadrature
+(:func:`cycle_sigma`). ``predict`` writes the 2-sigma half widths
 (:func:`half_widths`, :data:`BAND_FIELDS`) and warns beyond :data:`MAX_BAND_PCT`;
 :func:`coverage` says how often the true figure lies inside them (docs/model.md, "The error bar").
 
@@ -16,6 +19,9 @@ Example
 >>> import numpy as np
 >>> round(inflation(1000), 3), round(inflation(10), 3)
 (1.03, 1.434)
+>>> sigma, n = prediction_sigma(np.array([[1.0], [-1.0]] * 20))
+>>> n, round(sigma, 3)
+(40, 1.037)
 >>> doc = {"format": 1, "points": [[1000.0, 10.0], [2000.0, 20.0]], "speed_scale_rpm": 500.0,
 ...        "load_scale_nm": 10.0, "per_distance": {"pmax_pct": 1.0, "theta_deg": 0.2, "imep_pct": 0.5}}
 >>> {k: round(float(v), 3) for k, v in map_sigma(doc, 1500.0, 15.0).items()}
@@ -35,9 +41,10 @@ if TYPE_CHECKING:
     from .evaluate import CycleErrors
     from .workflow import Bundle, EstimatorKey
 
-__all__ = ["FIGURES", "BAND_FIELDS", "UNCERTAINTY_KEY", "MAP_KEY", "FORMAT", "CONFIDENCE", "BAND_SIGMAS",
-           "MAX_BAND_PCT", "inflation", "figure_errors", "calibrated_sigma", "calibrate", "calibrate_points",
-           "sigma_of", "map_sigma", "cycle_sigma", "half_widths", "band_of", "coverage", "wide_cycles"]
+__all__ = ["FIGURES", "BAND_FIELDS", "UNCERTAINTY_KEY", "MAP_KEY", "FORMAT", "FORMATS_READ", "MAP_FORMAT",
+           "CONFIDENCE", "COVERAGE", "BAND_SIGMAS", "MAX_BAND_PCT", "inflation", "figure_errors", "calibrated_sigma",
+           "prediction_sigma", "calibrate", "calibrate_points", "sigma_of", "point_sigma", "map_sigma", "cycle_sigma",
+           "half_widths", "band_of", "coverage", "wide_cycles"]
 
 #: The figures of the error bar: key -> what it is (unit).
 FIGURES = {"pmax_pct": "Pmax, % of Pmax", "theta_deg": "angle of Pmax, deg",
@@ -48,10 +55,17 @@ BAND_FIELDS = {"pmax_pct": "pmax_band_bar", "theta_deg": "theta_pmax_band_deg", 
 #: Provenance keys: the calibration (:func:`calibrate`) and the map term (:func:`map_sigma`).
 UNCERTAINTY_KEY = "uncertainty"
 MAP_KEY = "map_uncertainty"
-#: Version of both documents.
-FORMAT = 1
-#: Confidence of the small-sample upper bound on sigma (:func:`inflation`).
+#: Version of the calibration document ``train`` writes: 2, the prediction sigmas pooled and per trained
+#: point (:func:`prediction_sigma`); 1, one pooled RMS with the chi-square bound (:func:`calibrated_sigma`),
+#: still read and used as written (:data:`FORMATS_READ`).
+FORMAT = 2
+FORMATS_READ = (1, 2)
+#: Version of the map term's document (:func:`map_sigma`).
+MAP_FORMAT = 1
+#: Confidence of the small-sample upper bound on sigma of format 1 (:func:`inflation`).
 CONFIDENCE = 0.90
+#: Share of a new error the stated +-:data:`BAND_SIGMAS` band is calibrated to hold (:func:`prediction_sigma`).
+COVERAGE = 0.95
 #: The band is +- this many sigmas (about 95 % of a normal error).
 BAND_SIGMAS = 2.0
 #: Widest 2-sigma half width of Pmax, % of the reconstructed Pmax, that ``predict`` accepts without a
@@ -92,43 +106,105 @@ def calibrated_sigma(errors: ArrayLike) -> tuple[float | None, int]:
     return rms * inflation(n), n
 
 
-def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErrors]) -> dict[str, Any]:
+def prediction_sigma(errors: ArrayLike) -> tuple[float | None, int]:
+    """``(sigma, n)`` of errors (n_cycles, n_cyl): ``sigma = h / BAND_SIGMAS``, ``h`` the half width
+    of the band about zero that holds :data:`COVERAGE` of a new error drawn normal with the mean
+    ``m`` and standard deviation ``s`` of the finite errors, ``s`` widened for the sample to
+    ``s sqrt(1 + 1/n) t_n-1 / z`` (``t``, ``z`` the two-sided :data:`COVERAGE` quantiles of a
+    Student t of n - 1 degrees of freedom and of a normal). Without a bias, ``sigma = s sqrt(1 + 1/n)
+    t_n-1 / 2``: the prediction interval of a new error; a bias widens the band by about itself.
+    ``n`` counts cycles with a finite error (the cylinders of one cycle are not independent draws);
+    one cycle: :func:`calibrated_sigma`; none: ``(None, 0)``."""
+    from scipy.optimize import brentq
+    from scipy.special import ndtr, ndtri, stdtrit
+
+    a = np.asarray(errors, dtype=np.float64)
+    a = a.reshape(a.shape[0], -1) if a.ndim else a.reshape(1, 1)
+    finite = np.isfinite(a)
+    n = int(finite.any(axis=1).sum())
+    if n < 2:
+        return calibrated_sigma(a)
+    x = a[finite]
+    mean = float(np.mean(x))
+    q = 0.5 + COVERAGE / 2.0
+    sd = float(np.std(x, ddof=1)) * np.sqrt(1.0 + 1.0 / n) * float(stdtrit(n - 1, q) / ndtri(q)) if x.size > 1 else 0.0
+    if sd == 0.0:
+        return abs(mean) / BAND_SIGMAS, n
+
+    def held(h: float) -> float:
+        return float(ndtr((h - mean) / sd) - ndtr((-h - mean) / sd)) - COVERAGE
+
+    return brentq(held, 0.0, abs(mean) + 10.0 * sd, xtol=1e-12 * (abs(mean) + sd)) / BAND_SIGMAS, n
+
+
+def _stacked(parts: Sequence[CycleErrors], fig: str) -> np.ndarray:
+    """The errors of figure ``fig`` of several recordings, one array (recordings of different cylinders:
+    padded with NaN)."""
+    rows = [e.reshape(e.shape[0], -1) for e in (figure_errors(p)[fig] for p in parts)]
+    width = max(r.shape[1] for r in rows)
+    return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])), constant_values=np.nan) for r in rows])
+
+
+def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErrors],
+              points: Sequence[tuple[float, float | None]] | None = None) -> dict[str, Any]:
     """The ``provenance["uncertainty"]`` document of the validation errors of each method (its
     :class:`~crankpress.model.evaluate.CycleErrors`, one or one per recording):
-    ``{"format": 1, "confidence": c, "methods": {label: {"pmax_pct": s, "theta_deg": s,
-    "imep_pct": s, "cycles": n}}}`` (a sigma None when that figure has no finite error)."""
+    ``{"format": 2, "coverage": c, "methods": {label: {"pmax_pct": s, "theta_deg": s,
+    "imep_pct": s, "cycles": n}}}``, the :func:`prediction_sigma` of all of them (a sigma None
+    when that figure has no finite error). With ``points`` (the ``(speed_rpm, load_nm or None)``
+    of each recording, two or more distinct) each method also has ``"points": [{"speed_rpm": s,
+    "load_nm": l or null, "cycles": n, "pmax_pct": s, ...}, ...]``, each recording's own sigmas,
+    and the document the scales of their distance (``speed_scale_rpm``, ``load_scale_nm``,
+    :func:`crankpress.model.map_check.scales`), which :func:`point_sigma` interpolates with."""
     from .estimator import label_of
+    from .map_check import scales
 
+    several = points is not None and len(points) >= 2
     methods: dict[str, dict[str, Any]] = {}
     for key, errs in per_method.items():
         parts = [errs] if not isinstance(errs, Sequence) else list(errs)
         entry: dict[str, Any] = {}
         cycles = 0
         for fig in FIGURES:
-            rows = [e.reshape(e.shape[0], -1) for e in (figure_errors(p)[fig] for p in parts)]
-            width = max(r.shape[1] for r in rows)  # recordings of different cylinders: padded with NaN
-            stacked = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])), constant_values=np.nan)
-                                      for r in rows])
-            sigma, n = calibrated_sigma(stacked)
-            entry[fig] = sigma
+            entry[fig], n = prediction_sigma(_stacked(parts, fig))
             cycles = max(cycles, n)
         entry["cycles"] = cycles
+        if several:
+            assert points is not None and len(points) == len(parts)  # one point per recording
+            rows = []
+            for (speed, load), part in zip(points, parts, strict=True):
+                row: dict[str, Any] = {"speed_rpm": float(speed), "load_nm": None if load is None else float(load),
+                                       "cycles": 0}
+                for fig in FIGURES:
+                    row[fig], n = prediction_sigma(_stacked([part], fig))
+                    row["cycles"] = max(row["cycles"], n)
+                rows.append(row)
+            entry["points"] = rows
         methods[label_of(key)] = entry
-    return {"format": FORMAT, "confidence": CONFIDENCE, "methods": methods}
+    doc: dict[str, Any] = {"format": FORMAT, "coverage": COVERAGE, "methods": methods}
+    if several:
+        assert points is not None
+        a, b = scales(points)
+        doc["speed_scale_rpm"], doc["load_scale_nm"] = float(a), None if b is None else float(b)
+    return doc
 
 
 def calibrate_points(bundle: Bundle, sets: Sequence[CycleSet], indices: Sequence[np.ndarray]) -> dict[str, Any]:
     """:func:`calibrate` on the cycles ``indices[i]`` of ``sets[i]`` (the validation cycles; each
-    recording closed loop over itself, as :func:`crankpress.model.workflow.evaluate` scores)."""
+    recording closed loop over itself, as :func:`crankpress.model.workflow.evaluate` scores), with
+    each recording's operating point (:func:`crankpress.model.map_check.point_of` of those cycles)."""
+    from .map_check import point_of
     from .workflow import evaluate
 
     per: dict[EstimatorKey, list[CycleErrors]] = {}
+    points = []
     for cs, index in zip(sets, indices, strict=True):
         if len(index) == 0:
             continue
+        points.append(point_of(cs, index))
         for key, errs in evaluate(bundle, cs, index)[1].items():
             per.setdefault(key, []).append(errs)
-    return calibrate(per)
+    return calibrate(per, points)
 
 
 def _number(doc: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
@@ -140,13 +216,15 @@ def _number(doc: Mapping[str, Any], key: str, where: str, *, positive: bool = Fa
 
 
 def sigma_of(provenance: Mapping[str, Any], label: str) -> dict[str, Any] | None:
-    """The calibrated 1-sigmas of method ``label`` (``{"pmax_pct": s, ..., "cycles": n}``) from a
-    bundle's provenance; None for a model trained before the error bar was stored, or without
-    that method. ValueError for a document that is not what ``train`` writes."""
+    """The calibrated 1-sigmas of method ``label`` (``{"pmax_pct": s, ..., "cycles": n}``, and
+    ``"points"`` with the document's ``"speed_scale_rpm"`` and ``"load_scale_nm"`` when it has the
+    per-point sigmas) from a bundle's provenance; None for a model trained before the error bar
+    was stored, or without that method. ValueError for a document that is not what ``train`` writes."""
     doc = provenance.get(UNCERTAINTY_KEY)
     if doc is None:
         return None
-    if not isinstance(doc, Mapping) or doc.get("format") != FORMAT or not isinstance(doc.get("methods"), Mapping):
+    if not isinstance(doc, Mapping) or doc.get("format") not in FORMATS_READ \
+            or not isinstance(doc.get("methods"), Mapping):
         raise ValueError(f"provenance.{UNCERTAINTY_KEY} must be {{'format': {FORMAT}, 'methods': {{...}}}}, got "
                          f"{doc!r:.80}; train the model again")
     entry = doc["methods"].get(label)
@@ -160,6 +238,61 @@ def sigma_of(provenance: Mapping[str, Any], label: str) -> dict[str, Any] | None
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"{where}cycles must be a count of cycles, got {n!r}; train the model again")
     out["cycles"] = n
+    rows = entry.get("points")
+    if rows is not None:
+        if not isinstance(rows, list) or not rows or not all(isinstance(r, Mapping) for r in rows):
+            raise ValueError(f"{where}points must be a non-empty list of objects, got {rows!r:.60}; train the "
+                             "model again")
+        top = f"provenance.{UNCERTAINTY_KEY}."
+        out["speed_scale_rpm"] = _number(doc, "speed_scale_rpm", top, positive=True)
+        out["load_scale_nm"] = None if doc.get("load_scale_nm") is None else _number(doc, "load_scale_nm", top,
+                                                                                       positive=True)
+        points = []
+        for i, r in enumerate(rows):
+            at = f"{where}points[{i}]."
+            load = None if r.get("load_nm") is None else _number(r, "load_nm", at)
+            points.append({"speed_rpm": _number(r, "speed_rpm", at), "load_nm": load,
+                           **{f: (None if r.get(f) is None else _number(r, f, at)) for f in FIGURES}})
+        out["points"] = points
+    return out
+
+
+def point_sigma(cal: Mapping[str, Any], speed_rpm: ArrayLike, load_nm: float | None) -> dict[str, np.ndarray]:
+    """The cycle term of each figure at ``speed_rpm`` (a cycle's mean speed, or an array of them) and
+    ``load_nm`` (None: not known) from a :func:`sigma_of` entry: with per-point sigmas, the
+    inverse-distance-squared mean of their squares, ``sum w_i s_i^2 / sum w_i`` with
+    ``w_i = 1 / d_i^2`` and ``d_i = sqrt(((s - s_i) / a)^2 + ((l - l_i) / b)^2)`` in the document's
+    scales (the load term dropped where a load or ``b`` is None; at a trained point its own sigma;
+    points without a sigma of that figure left out), so that it is each point's own at that point
+    and moves smoothly between them; without, the pooled sigma everywhere. NaN where none is known."""
+    s = np.asarray(speed_rpm, dtype=np.float64)
+    rows = cal.get("points")
+    if not rows:
+        return {f: np.full(s.shape, np.nan if cal[f] is None else float(cal[f])) for f in FIGURES}
+    a, b = float(cal["speed_scale_rpm"]), cal["load_scale_nm"]
+    d2 = []
+    for r in rows:
+        d = ((s - r["speed_rpm"]) / a) ** 2
+        if b is not None and r["load_nm"] is not None and load_nm is not None:
+            d = d + ((float(load_nm) - r["load_nm"]) / float(b)) ** 2
+        d2.append(d)
+    dist2 = np.stack(d2)  # (points, ...)
+    exact = dist2 <= 1e-12
+    w = np.where(exact.any(axis=0), exact.astype(np.float64), 1.0 / np.maximum(dist2, 1e-12))
+    out = {}
+    for f in FIGURES:
+        known = np.array([r[f] is not None for r in rows])
+        if not known.any():
+            out[f] = np.full(s.shape, np.nan)
+            continue
+        var = np.array([0.0 if r[f] is None else float(r[f]) ** 2 for r in rows]).reshape((-1,) + (1,) * s.ndim)
+        wk = w * known.reshape(var.shape)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[f] = np.sqrt(np.sum(wk * var, axis=0) / np.sum(wk, axis=0))
+        fallback = ~np.isfinite(out[f])  # only points without this figure at the asked one: the others'
+        if fallback.any():
+            wo = (1.0 / np.maximum(dist2, 1e-12)) * known.reshape(var.shape)
+            out[f] = np.where(fallback, np.sqrt(np.sum(wo * var, axis=0) / np.sum(wo, axis=0)), out[f])
     return out
 
 
@@ -180,8 +313,8 @@ def map_sigma(map_doc: Mapping[str, Any] | None, speed_rpm: ArrayLike, load_nm: 
     if map_doc is None:
         return {f: np.zeros(s.shape) for f in FIGURES}
     where = f"provenance.{MAP_KEY}."
-    if not isinstance(map_doc, Mapping) or map_doc.get("format") != FORMAT:
-        raise ValueError(f"{where}format must be {FORMAT}, got {map_doc!r:.80}; run the map check again")
+    if not isinstance(map_doc, Mapping) or map_doc.get("format") != MAP_FORMAT:
+        raise ValueError(f"{where}format must be {MAP_FORMAT}, got {map_doc!r:.80}; run the map check again")
     points = map_doc.get("points")
     if not isinstance(points, list) or not points or not all(isinstance(p, list) and len(p) == 2 for p in points):
         raise ValueError(f"{where}points must be a non-empty list of [speed_rpm, load_nm or null], got {points!r:.80}")
@@ -206,13 +339,15 @@ def map_sigma(map_doc: Mapping[str, Any] | None, speed_rpm: ArrayLike, load_nm: 
 def cycle_sigma(provenance: Mapping[str, Any], label: str, speed_rpm: ArrayLike,
                 load_nm: float | None) -> dict[str, np.ndarray] | None:
     """Per cycle (``speed_rpm``: its mean speed) the 1-sigma of each figure of method ``label``:
-    ``sqrt(sigma_cycle^2 + sigma_map^2)`` (:func:`sigma_of`, :func:`map_sigma`; NaN for a
-    figure the calibration has no sigma of); None when the model has no calibration."""
+    ``sqrt(sigma_cycle^2 + sigma_map^2)`` (the cycle term :func:`point_sigma` of :func:`sigma_of`,
+    :func:`map_sigma`; NaN for a figure the calibration has no sigma of); None when the model has
+    no calibration."""
     cal = sigma_of(provenance, label)
     if cal is None:
         return None
+    c = point_sigma(cal, speed_rpm, load_nm)
     m = map_sigma(provenance.get(MAP_KEY), speed_rpm, load_nm)
-    return {f: np.sqrt((np.nan if cal[f] is None else cal[f]) ** 2 + m[f] ** 2) for f in FIGURES}
+    return {f: np.sqrt(c[f] ** 2 + m[f] ** 2) for f in FIGURES}
 
 
 def half_widths(sigma: Mapping[str, ArrayLike], pmax_pred_bar: ArrayLike,

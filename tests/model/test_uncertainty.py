@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from scipy.stats import t as t_dist
 
 from crankpress.model import uncertainty as U
 from crankpress.model.estimator import EstimatorKind
@@ -52,23 +53,78 @@ def test_the_sigma_is_the_rms_with_the_bias_counted_per_cycle():
     assert U.calibrated_sigma(np.full((4, 2), np.nan)) == (None, 0)
 
 
-def test_calibrate_writes_the_plain_document_per_method():
+def test_the_prediction_sigma_holds_95_percent_of_a_new_error():
+    # normal errors, 10 cycles a calibration: the stated 2-sigma band holds 95 % of the next error of a
+    # biased model, a little more without a bias (the band about zero takes in the mean's own noise)
+    rng = np.random.default_rng(11)
+    for bias, lo, hi in ((0.0, 0.955, 0.98), (3.0, 0.94, 0.96)):
+        trials = rng.normal(bias, 1.0, (3000, 11))
+        sig = np.array([U.prediction_sigma(t[:10, None])[0] for t in trials])
+        held = np.mean(np.abs(trials[:, 10]) <= 2.0 * sig)
+        assert lo < held < hi, (bias, held)
+        bare = np.mean(np.abs(trials[:, 10]) <= 2.0 * np.sqrt(np.mean(trials[:, :10] ** 2, axis=1)))
+        assert bare < 0.94 if bias == 0.0 else bare > 0.99  # twice the bare RMS: too few, or far too many
+    # closed form: no spread, the band is the bias; no bias, the t prediction interval
+    assert U.prediction_sigma(np.full((5, 1), -0.8)) == (pytest.approx(0.4), 5)
+    e = np.array([[1.0], [-1.0]] * 20)
+    sd = np.std(e, ddof=1) * np.sqrt(1 + 1 / 40) * t_dist.ppf(0.975, 39)
+    assert U.prediction_sigma(e)[0] == pytest.approx(sd / 2.0, rel=1e-9)
+    assert U.prediction_sigma(np.full((3, 2), np.nan)) == (None, 0)
+    assert U.prediction_sigma(np.array([[2.0]])) == U.calibrated_sigma(np.array([[2.0]]))  # one cycle
+
+
+def test_calibrate_writes_the_plain_document_per_method_and_point():
     good = errors([[20.0], [20.0]], [[20.2], [19.8]], theta_err=0.5, imep_meas=[[2.0], [2.0]],
                   imep_pred=[[2.02], [2.02]])
-    doc = U.calibrate({EstimatorKind.RAGD: [good, good], "extra": good})
-    assert json.loads(json.dumps(doc)) == doc and doc["format"] == 1
+    wide = errors([[20.0], [20.0]], [[20.6], [19.4]], theta_err=0.5, imep_meas=[[2.0], [2.0]],
+                  imep_pred=[[2.02], [2.02]])
+    doc = U.calibrate({EstimatorKind.RAGD: [good, wide], "extra": [good, good]}, [(1000.0, 10.0), (2000.0, 20.0)])
+    assert json.loads(json.dumps(doc)) == doc and doc["format"] == 2
+    assert doc["speed_scale_rpm"] == 1000.0 and doc["load_scale_nm"] == 10.0
     ragd = doc["methods"]["RAGD"]
-    assert ragd["cycles"] == 4 and ragd["pmax_pct"] == pytest.approx(1.0 * U.inflation(4))
-    assert ragd["theta_deg"] == pytest.approx(0.5 * U.inflation(4))
-    assert ragd["imep_pct"] == pytest.approx(1.0 * U.inflation(4))
-    assert doc["methods"]["extra"]["cycles"] == 2
+    assert ragd["cycles"] == 4 and ragd["theta_deg"] == pytest.approx(0.25)  # a constant error: the band is it
+    assert ragd["imep_pct"] == pytest.approx(0.5)
+    pooled = U.prediction_sigma(np.array([[1.0], [-1.0], [3.0], [-3.0]]))[0]
+    assert ragd["pmax_pct"] == pytest.approx(pooled)
+    one, three = (U.prediction_sigma(np.array([[v], [-v]]))[0] for v in (1.0, 3.0))
+    assert [r["pmax_pct"] for r in ragd["points"]] == [pytest.approx(one), pytest.approx(three)]
+    assert ragd["points"][1] == {"speed_rpm": 2000.0, "load_nm": 20.0, "cycles": 2, "pmax_pct": pytest.approx(three),
+                                 "theta_deg": pytest.approx(0.25), "imep_pct": pytest.approx(0.5)}
     sig = U.sigma_of({"uncertainty": doc}, "RAGD")
-    assert sig == {**ragd}
+    assert sig["points"][0]["pmax_pct"] == ragd["points"][0]["pmax_pct"] and sig["speed_scale_rpm"] == 1000.0
+    single = U.calibrate({EstimatorKind.RAGD: good})  # one recording: the pooled sigmas only
+    assert "points" not in single["methods"]["RAGD"] and "speed_scale_rpm" not in single
     assert U.sigma_of({}, "RAGD") is None and U.sigma_of({"uncertainty": doc}, "no such") is None
     with pytest.raises(ValueError, match=r"provenance\.uncertainty must be .*train the model again"):
-        U.sigma_of({"uncertainty": {"format": 2, "methods": {}}}, "RAGD")
+        U.sigma_of({"uncertainty": {"format": 3, "methods": {}}}, "RAGD")
     with pytest.raises(ValueError, match=r"methods\['RAGD'\]\.pmax_pct must be a finite number"):
         U.sigma_of({"uncertainty": {"format": 1, "methods": {"RAGD": {**ragd, "pmax_pct": -1}}}}, "RAGD")
+    bad = json.loads(json.dumps(doc))
+    bad["methods"]["RAGD"]["points"][1]["speed_rpm"] = "fast"
+    with pytest.raises(ValueError, match=r"methods\['RAGD'\]\.points\[1\]\.speed_rpm must be a finite number"):
+        U.sigma_of({"uncertainty": bad}, "RAGD")
+
+
+def test_the_cycle_term_is_each_points_own_and_interpolated_between_them():
+    cal = {"pmax_pct": 9.0, "theta_deg": 0.3, "imep_pct": None, "cycles": 30, "speed_scale_rpm": 1000.0,
+           "load_scale_nm": 10.0,
+           "points": [{"speed_rpm": 1000.0, "load_nm": 10.0, "pmax_pct": 1.0, "theta_deg": 0.1, "imep_pct": None},
+                      {"speed_rpm": 2000.0, "load_nm": 10.0, "pmax_pct": 3.0, "theta_deg": None, "imep_pct": None},
+                      {"speed_rpm": 2000.0, "load_nm": 20.0, "pmax_pct": 2.0, "theta_deg": 0.2, "imep_pct": None}]}
+    s = U.point_sigma(cal, np.array([1000.0, 2000.0, 1500.0]), 10.0)
+    # at a trained point its own; half-way between the two at 10 Nm: w = 4, 4 and 1 / (0.25 + 1) = 0.8
+    mid = np.sqrt((4 * 1.0 + 4 * 9.0 + 0.8 * 4.0) / 8.8)
+    np.testing.assert_allclose(s["pmax_pct"], [1.0, 3.0, mid])
+    # a point without that figure is left out: at 2000/10 the angle comes from the other two
+    np.testing.assert_allclose(s["theta_deg"][:1], [0.1])
+    w1, w3 = 1 / 1.0, 1 / 1.0  # 2000/10 is one scale from 1000/10 and from 2000/20
+    assert s["theta_deg"][1] == pytest.approx(np.sqrt((w1 * 0.01 + w3 * 0.04) / (w1 + w3)))
+    assert np.isnan(s["imep_pct"]).all()
+    # the load not known: the load terms dropped, 2000 rpm is both points at 2000 rpm
+    assert float(U.point_sigma(cal, 2000.0, None)["pmax_pct"]) == pytest.approx(np.sqrt((9.0 + 4.0) / 2))
+    # without per-point sigmas (one recording, or a model of format 1): the pooled sigma everywhere
+    flat = U.point_sigma({k: v for k, v in cal.items() if k != "points"}, np.array([1000.0, 1700.0]), 15.0)
+    np.testing.assert_allclose(flat["pmax_pct"], 9.0)
 
 
 MAP = {"format": 1, "points": [[1000.0, 10.0], [2000.0, 20.0], [2000.0, None]], "speed_scale_rpm": 500.0,
@@ -95,6 +151,7 @@ def test_the_map_term_grows_with_the_distance_to_the_nearest_trained_point():
 
 
 def test_cycle_sigma_adds_the_map_term_in_quadrature():
+    # a calibration of format 1 (written before the per-point sigmas): its pooled sigma, as it was
     cal = {"format": 1, "methods": {"RAGD": {"pmax_pct": 3.0, "theta_deg": 0.3, "imep_pct": None, "cycles": 40}}}
     s = U.cycle_sigma({"uncertainty": cal, "map_uncertainty": MAP}, "RAGD", np.array([1000.0, 1500.0]), 10.0)
     np.testing.assert_allclose(s["pmax_pct"], [3.0, np.hypot(3.0, 2.0)])
