@@ -302,3 +302,49 @@ def test_a_damaged_calibration_is_named_with_the_model_file(engine_b, tmp_path, 
     err = capsys.readouterr().err
     assert "m.json: provenance.uncertainty.methods['RAGD'].pmax_pct must be a finite number" in " ".join(err.split())
     assert not (tmp_path / "pred.mcap").exists()
+
+
+@pytest.fixture(scope="module")
+def engine_d_two_points(tmp_path_factory):
+    """Study engine "d" (dual-mass flywheel) at 1000 rpm 20 Nm, where the twist crosses the lash and
+    the stop, and 2000 rpm 10 Nm: 130 cycles each, processed; the multi-condition split (30 train,
+    10 validation, the rest unseen), RAGD on its prior with 1 epoch (the prior carries it)."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.config import SimConfig
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.cli import main
+    from crankpress.cli.study import SIM_ENGINES
+    from crankpress.model.workflow import TrainSettings, train_recordings
+    from crankpress.process.dataset import load_cycles
+
+    d = tmp_path_factory.mktemp("engine_d")
+    cfg = SimConfig().replace(**SIM_ENGINES["d"])
+    sets = []
+    for rpm, nm in ((1000, 20), (2000, 10)):
+        record(SimTestBed(cfg, speed_rpm=rpm, load_nm=nm, cycles=130, seed=3), d / f"d{rpm}.mcap", progress=False)
+        assert main(["process", str(d / f"d{rpm}.mcap"), "-o", str(d / f"d{rpm}_p.mcap"), "-q"]) == 0
+        sets.append(load_cycles(d / f"d{rpm}_p.mcap"))
+    return train_recordings(sets, TrainSettings(inputs=("alpha", "omega"), prior=EstimatorKind.LAGGED_INVERSE,
+                                                epochs=1, hidden=2, train_cycles=30, val_cycles=10, gap=0,
+                                                baselines=False))
+
+
+@pytest.mark.slow
+def test_the_band_covers_90_to_99_percent_at_each_trained_point_of_engine_d(engine_d_two_points):
+    """The model errs 3x more at 1000/20 than at 2000/10: one sigma pooled over both points covers
+    99.3-99.6 % at 2000/10 (too wide; 92 % at 1000/20), each point's own 91-98 %."""
+    from crankpress.model.workflow import evaluate
+
+    t = engine_d_two_points
+    bundle = t.trained
+    doc = bundle.provenance["uncertainty"]
+    assert doc["format"] == 2 and len(doc["methods"]["RAGD"]["points"]) == 2
+    own = [r["pmax_pct"] for r in doc["methods"]["RAGD"]["points"]]
+    assert own[0] > 2.0 * own[1]  # 1000/20 is the harder point
+    for cs, part in zip(t.sets, t.parts, strict=True):
+        assert len(part.test) > 80
+        whole = evaluate(bundle, cs)[1][EstimatorKind.RAGD]
+        scored = evaluate(bundle, cs, part.test)[1][EstimatorKind.RAGD]
+        half = U.band_of(bundle, EstimatorKind.RAGD, cs, whole)
+        shares = U.coverage(scored, {f: v[part.test] for f, v in half.items()})
+        assert all(0.90 <= shares[f] <= 0.99 for f in U.FIGURES), shares
