@@ -43,8 +43,8 @@ if TYPE_CHECKING:
 
 __all__ = ["FIGURES", "BAND_FIELDS", "UNCERTAINTY_KEY", "MAP_KEY", "FORMAT", "FORMATS_READ", "MAP_FORMAT",
            "CONFIDENCE", "COVERAGE", "BAND_SIGMAS", "MAX_BAND_PCT", "inflation", "figure_errors", "calibrated_sigma",
-           "prediction_sigma", "calibrate", "calibrate_points", "sigma_of", "point_sigma", "map_sigma", "cycle_sigma",
-           "half_widths", "band_of", "coverage", "wide_cycles"]
+           "prediction_sigma", "shrunk", "calibrate", "calibrate_points", "sigma_of", "point_sigma", "map_sigma",
+           "cycle_sigma", "half_widths", "band_of", "coverage", "wide_cycles"]
 
 #: The figures of the error bar: key -> what it is (unit).
 FIGURES = {"pmax_pct": "Pmax, % of Pmax", "theta_deg": "angle of Pmax, deg",
@@ -145,6 +145,32 @@ def _stacked(parts: Sequence[CycleErrors], fig: str) -> np.ndarray:
     return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])), constant_values=np.nan) for r in rows])
 
 
+def shrunk(sigmas: Sequence[float | None], cycles: Sequence[int]) -> list[float | None]:
+    """Per-point sigmas (None: not known), each from ``cycles[i]`` validation cycles, drawn toward
+    their geometric mean by the share of their spread that the sampling noise of so few cycles
+    explains (an empirical-Bayes shrinkage of ``ln sigma^2``): ``ln s_i^2 -> L + (1 - B)(ln s_i^2 -
+    L)``, ``L`` the mean of the ``ln s_i^2``, ``B = min(1, v_noise / v)``, ``v`` their variance
+    across the points and ``v_noise`` the mean of ``trigamma(n_i / 2)``, the variance of the log of
+    a chi-square of ``n_i`` degrees of freedom over ``n_i``. Points that truly differ keep their
+    difference; differences of the size 10 cycles make by chance shrink away. Fewer than three
+    positive sigmas (a spread across two points is too uncertain to shrink by, as for a
+    James-Stein estimator): unchanged."""
+    from scipy.special import polygamma
+
+    idx = [i for i, v in enumerate(sigmas) if v is not None and v > 0 and cycles[i] > 0]
+    out = list(sigmas)
+    if len(idx) < 3:
+        return out
+    logs = np.log(np.array([float(sigmas[i]) ** 2 for i in idx]))  # type: ignore[arg-type]
+    noise = float(np.mean([polygamma(1, cycles[i] / 2.0) for i in idx]))
+    spread = float(np.var(logs, ddof=1))
+    keep = 0.0 if spread <= noise else 1.0 - noise / spread
+    mean = float(np.mean(logs))
+    for i, v in zip(idx, mean + keep * (logs - mean), strict=True):
+        out[i] = float(np.exp(v / 2.0))
+    return out
+
+
 def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErrors],
               points: Sequence[tuple[float, float | None]] | None = None) -> dict[str, Any]:
     """The ``provenance["uncertainty"]`` document of the validation errors of each method (its
@@ -153,9 +179,10 @@ def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErr
     "imep_pct": s, "cycles": n}}}``, the :func:`prediction_sigma` of all of them (a sigma None
     when that figure has no finite error). With ``points`` (the ``(speed_rpm, load_nm or None)``
     of each recording, two or more distinct) each method also has ``"points": [{"speed_rpm": s,
-    "load_nm": l or null, "cycles": n, "pmax_pct": s, ...}, ...]``, each recording's own sigmas,
-    and the document the scales of their distance (``speed_scale_rpm``, ``load_scale_nm``,
-    :func:`crankpress.model.map_check.scales`), which :func:`point_sigma` interpolates with."""
+    "load_nm": l or null, "cycles": n, "pmax_pct": s, ...}, ...]``, each recording's own sigmas
+    (:func:`prediction_sigma`, :func:`shrunk` across the points), and the document the scales of
+    their distance (``speed_scale_rpm``, ``load_scale_nm``, :func:`crankpress.model.map_check.scales`),
+    which :func:`point_sigma` interpolates with."""
     from .estimator import label_of
     from .map_check import scales
 
@@ -179,6 +206,9 @@ def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErr
                     row[fig], n = prediction_sigma(_stacked([part], fig))
                     row["cycles"] = max(row["cycles"], n)
                 rows.append(row)
+            for fig in FIGURES:  # each point's own, drawn together by what chance explains of their spread
+                for row, v in zip(rows, shrunk([r[fig] for r in rows], [r["cycles"] for r in rows]), strict=True):
+                    row[fig] = v
             entry["points"] = rows
         methods[label_of(key)] = entry
     doc: dict[str, Any] = {"format": FORMAT, "coverage": COVERAGE, "methods": methods}

@@ -12,6 +12,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.special import polygamma
 from scipy.stats import chi2
 from scipy.stats import t as t_dist
 
@@ -86,7 +87,7 @@ def test_calibrate_writes_the_plain_document_per_method_and_point():
     assert ragd["imep_pct"] == pytest.approx(0.5)
     pooled = U.prediction_sigma(np.array([[1.0], [-1.0], [3.0], [-3.0]]))[0]
     assert ragd["pmax_pct"] == pytest.approx(pooled)
-    one, three = (U.prediction_sigma(np.array([[v], [-v]]))[0] for v in (1.0, 3.0))
+    one, three = (U.prediction_sigma(np.array([[v], [-v]]))[0] for v in (1.0, 3.0))  # two points: not shrunk
     assert [r["pmax_pct"] for r in ragd["points"]] == [pytest.approx(one), pytest.approx(three)]
     assert ragd["points"][1] == {"speed_rpm": 2000.0, "load_nm": 20.0, "cycles": 2, "pmax_pct": pytest.approx(three),
                                  "theta_deg": pytest.approx(0.25), "imep_pct": pytest.approx(0.5)}
@@ -103,6 +104,19 @@ def test_calibrate_writes_the_plain_document_per_method_and_point():
     bad["methods"]["RAGD"]["points"][1]["speed_rpm"] = "fast"
     with pytest.raises(ValueError, match=r"methods\['RAGD'\]\.points\[1\]\.speed_rpm must be a finite number"):
         U.sigma_of({"uncertainty": bad}, "RAGD")
+
+
+def test_per_point_sigmas_shrink_by_what_chance_explains_of_their_spread():
+    # 10 cycles a point: ln s^2 varies by trigamma(5) = 0.2213 by chance alone
+    noise = float(polygamma(1, 5.0))
+    same = U.shrunk([1.0, 1.1, 0.9], [10, 10, 10])  # a spread chance explains: all the geometric mean
+    np.testing.assert_allclose(same, np.exp(np.mean(np.log([1.0, 1.1, 0.9]))))
+    logs = np.log(np.array([1.0, 3.0, 9.0]) ** 2)
+    keep = 1.0 - noise / np.var(logs, ddof=1)
+    far = U.shrunk([1.0, 3.0, 9.0], [10, 10, 10])  # points that differ keep most of it
+    np.testing.assert_allclose(np.log(np.square(far)), logs.mean() + keep * (logs - logs.mean()))
+    assert far[0] > 1.0 and far[2] < 9.0 and far[2] / far[0] > 8.0
+    assert U.shrunk([2.0, None, 0.0, 3.0], [10] * 4) == [2.0, None, 0.0, 3.0]  # two known sigmas: as they were
 
 
 def test_the_cycle_term_is_each_points_own_and_interpolated_between_them():
