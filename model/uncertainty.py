@@ -43,8 +43,8 @@ if TYPE_CHECKING:
 
 __all__ = ["FIGURES", "BAND_FIELDS", "UNCERTAINTY_KEY", "MAP_KEY", "FORMAT", "FORMATS_READ", "MAP_FORMAT",
            "CONFIDENCE", "COVERAGE", "BAND_SIGMAS", "MAX_BAND_PCT", "inflation", "figure_errors", "calibrated_sigma",
-           "prediction_sigma", "shrunk", "calibrate", "calibrate_points", "sigma_of", "point_sigma", "map_sigma",
-           "cycle_sigma", "half_widths", "band_of", "coverage", "wide_cycles"]
+           "prediction_sigma", "shrunk", "calibrate", "calibrate_points", "prior_gap", "sigma_of", "point_sigma",
+           "gap_sigma", "map_sigma", "cycle_sigma", "half_widths", "band_of", "coverage", "wide_cycles"]
 
 #: The figures of the error bar: key -> what it is (unit).
 FIGURES = {"pmax_pct": "Pmax, % of Pmax", "theta_deg": "angle of Pmax, deg",
@@ -172,7 +172,8 @@ def shrunk(sigmas: Sequence[float | None], cycles: Sequence[int]) -> list[float 
 
 
 def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErrors],
-              points: Sequence[tuple[float, float | None]] | None = None) -> dict[str, Any]:
+              points: Sequence[tuple[float, float | None]] | None = None,
+              gaps: Mapping[EstimatorKey, Sequence[Mapping[str, np.ndarray]]] | None = None) -> dict[str, Any]:
     """The ``provenance["uncertainty"]`` document of the validation errors of each method (its
     :class:`~crankpress.model.evaluate.CycleErrors`, one or one per recording):
     ``{"format": 2, "coverage": c, "methods": {label: {"pmax_pct": s, "theta_deg": s,
@@ -182,7 +183,9 @@ def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErr
     "load_nm": l or null, "cycles": n, "pmax_pct": s, ...}, ...]``, each recording's own sigmas
     (:func:`prediction_sigma`, :func:`shrunk` across the points), and the document the scales of
     their distance (``speed_scale_rpm``, ``load_scale_nm``, :func:`crankpress.model.map_check.scales`),
-    which :func:`point_sigma` interpolates with."""
+    which :func:`point_sigma` interpolates with. ``gaps``: for a method on a prior, per recording
+    its :func:`prior_gap` on the same cycles; their RMS is stored as ``"prior_gap": {figure: rms}``
+    (of all, and of each point), what :func:`gap_sigma` takes as the gap the network is calibrated with."""
     from .estimator import label_of
     from .map_check import scales
 
@@ -196,6 +199,9 @@ def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErr
             entry[fig], n = prediction_sigma(_stacked(parts, fig))
             cycles = max(cycles, n)
         entry["cycles"] = cycles
+        gap = None if gaps is None else gaps.get(key)
+        if gap is not None:
+            entry["prior_gap"] = {f: _rms([g[f] for g in gap]) for f in FIGURES}
         if several:
             assert points is not None and len(points) == len(parts)  # one point per recording
             rows = []
@@ -206,6 +212,9 @@ def calibrate(per_method: Mapping[EstimatorKey, Sequence[CycleErrors] | CycleErr
                     row[fig], n = prediction_sigma(_stacked([part], fig))
                     row["cycles"] = max(row["cycles"], n)
                 rows.append(row)
+            if gap is not None:
+                for row, g in zip(rows, gap, strict=True):
+                    row["prior_gap"] = {f: _rms([g[f]]) for f in FIGURES}
             for fig in FIGURES:  # each point's own, drawn together by what chance explains of their spread
                 for row, v in zip(rows, shrunk([r[fig] for r in rows], [r["cycles"] for r in rows]), strict=True):
                     row[fig] = v
@@ -227,6 +236,7 @@ def calibrate_points(bundle: Bundle, sets: Sequence[CycleSet], indices: Sequence
     from .workflow import evaluate
 
     per: dict[EstimatorKey, list[CycleErrors]] = {}
+    gaps: dict[EstimatorKey, list[dict[str, np.ndarray]]] = {}
     points = []
     for cs, index in zip(sets, indices, strict=True):
         if len(index) == 0:
@@ -234,7 +244,42 @@ def calibrate_points(bundle: Bundle, sets: Sequence[CycleSet], indices: Sequence
         points.append(point_of(cs, index))
         for key, errs in evaluate(bundle, cs, index)[1].items():
             per.setdefault(key, []).append(errs)
-    return calibrate(per, points)
+            g = prior_gap(bundle, key, cs, errs, index)
+            if g is not None:
+                gaps.setdefault(key, []).append(g)
+    return calibrate(per, points, gaps)
+
+
+def _rms(arrays: Sequence[np.ndarray]) -> float | None:
+    x = np.concatenate([np.asarray(a, dtype=np.float64).ravel() for a in arrays])
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else None
+
+
+def prior_gap(bundle: Bundle, key: EstimatorKey, cs: CycleSet, errors: CycleErrors,
+              index: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+    """How far method ``key``'s figures of the cycles ``index`` of ``cs`` (all when None; ``errors``
+    its :func:`crankpress.model.evaluate.cycle_errors` of them) lie from those of the prior it
+    learned on: ``100 (P - P_prior) / P`` for Pmax and the net IMEP (% of the method's own), the
+    difference of the angles (deg), per cycle and cylinder. Known from the kinematics alone (no
+    measured pressure); None for a method without a prior."""
+    from .workflow import Bundle as _Bundle
+    from .workflow import evaluate
+
+    prior = getattr(bundle.estimators.get(key), "prior", None)
+    if prior is None:
+        return None
+    base = evaluate(_Bundle({prior.kind: prior}, bundle.inputs), cs, index)[1][prior.kind]
+
+    def rel(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray:
+        if a is None or b is None:
+            return np.full(errors.pmax_pred_bar.shape, np.nan)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return 100.0 * (a - b) / a
+
+    return {"pmax_pct": rel(errors.pmax_pred_bar, base.pmax_pred_bar),
+            "theta_deg": errors.theta_pred_deg - base.theta_pred_deg,
+            "imep_pct": rel(errors.imep_pred_bar, base.imep_pred_bar)}
 
 
 def _number(doc: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
@@ -268,6 +313,8 @@ def sigma_of(provenance: Mapping[str, Any], label: str) -> dict[str, Any] | None
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"{where}cycles must be a count of cycles, got {n!r}; train the model again")
     out["cycles"] = n
+    if entry.get("prior_gap") is not None:
+        out["prior_gap"] = _gap_entry(entry["prior_gap"], f"{where}prior_gap.")
     rows = entry.get("points")
     if rows is not None:
         if not isinstance(rows, list) or not rows or not all(isinstance(r, Mapping) for r in rows):
@@ -283,8 +330,33 @@ def sigma_of(provenance: Mapping[str, Any], label: str) -> dict[str, Any] | None
             load = None if r.get("load_nm") is None else _number(r, "load_nm", at)
             points.append({"speed_rpm": _number(r, "speed_rpm", at), "load_nm": load,
                            **{f: (None if r.get(f) is None else _number(r, f, at)) for f in FIGURES}})
+            if r.get("prior_gap") is not None:
+                points[-1]["prior_gap"] = _gap_entry(r["prior_gap"], f"{at}prior_gap.")
         out["points"] = points
     return out
+
+
+def _gap_entry(doc: Any, where: str) -> dict[str, float | None]:
+    if not isinstance(doc, Mapping):
+        raise ValueError(f"{where[:-1]} must be an object of {', '.join(FIGURES)}, got {doc!r:.40}; train the "
+                         "model again")
+    return {f: (None if doc.get(f) is None else _number(doc, f, where)) for f in FIGURES}
+
+
+def _weights(rows: Sequence[Mapping[str, Any]], a: float, b: float | None, s: np.ndarray,
+             load_nm: float | None, snap: bool = True) -> np.ndarray:
+    """Inverse-distance-squared weights (points, *s.shape) of the trained points ``rows`` at speeds
+    ``s`` and load ``load_nm``; with ``snap``, 1 on a point the cycle lies on and 0 on the others."""
+    d2 = []
+    for r in rows:
+        d = ((s - r["speed_rpm"]) / a) ** 2
+        if b is not None and r["load_nm"] is not None and load_nm is not None:
+            d = d + ((float(load_nm) - r["load_nm"]) / float(b)) ** 2
+        d2.append(d)
+    dist2 = np.stack(d2)
+    exact = dist2 <= 1e-12
+    inverse = 1.0 / np.maximum(dist2, 1e-12)
+    return np.where(exact.any(axis=0), exact.astype(np.float64), inverse) if snap else inverse
 
 
 def point_sigma(cal: Mapping[str, Any], speed_rpm: ArrayLike, load_nm: float | None) -> dict[str, np.ndarray]:
@@ -299,16 +371,7 @@ def point_sigma(cal: Mapping[str, Any], speed_rpm: ArrayLike, load_nm: float | N
     rows = cal.get("points")
     if not rows:
         return {f: np.full(s.shape, np.nan if cal[f] is None else float(cal[f])) for f in FIGURES}
-    a, b = float(cal["speed_scale_rpm"]), cal["load_scale_nm"]
-    d2 = []
-    for r in rows:
-        d = ((s - r["speed_rpm"]) / a) ** 2
-        if b is not None and r["load_nm"] is not None and load_nm is not None:
-            d = d + ((float(load_nm) - r["load_nm"]) / float(b)) ** 2
-        d2.append(d)
-    dist2 = np.stack(d2)  # (points, ...)
-    exact = dist2 <= 1e-12
-    w = np.where(exact.any(axis=0), exact.astype(np.float64), 1.0 / np.maximum(dist2, 1e-12))
+    w = _weights(rows, float(cal["speed_scale_rpm"]), cal["load_scale_nm"], s, load_nm)  # (points, ...)
     out = {}
     for f in FIGURES:
         known = np.array([r[f] is not None for r in rows])
@@ -321,7 +384,8 @@ def point_sigma(cal: Mapping[str, Any], speed_rpm: ArrayLike, load_nm: float | N
             out[f] = np.sqrt(np.sum(wk * var, axis=0) / np.sum(wk, axis=0))
         fallback = ~np.isfinite(out[f])  # only points without this figure at the asked one: the others'
         if fallback.any():
-            wo = (1.0 / np.maximum(dist2, 1e-12)) * known.reshape(var.shape)
+            far = _weights(rows, float(cal["speed_scale_rpm"]), cal["load_scale_nm"], s, load_nm, snap=False)
+            wo = np.where(known.reshape(var.shape) & (far < 1e12), far, 0.0)
             out[f] = np.where(fallback, np.sqrt(np.sum(wo * var, axis=0) / np.sum(wo, axis=0)), out[f])
     return out
 
@@ -397,6 +461,36 @@ def half_widths(sigma: Mapping[str, ArrayLike], pmax_pred_bar: ArrayLike,
             BAND_FIELDS["imep_pct"]: BAND_SIGMAS * col("imep_pct") / 100.0 * np.abs(imep)}
 
 
+def gap_sigma(cal: Mapping[str, Any], gap: Mapping[str, np.ndarray], speed_rpm: ArrayLike,
+              load_nm: float | None) -> dict[str, np.ndarray] | None:
+    """The network's term, per cycle (rows of ``gap``) and cylinder: ``sqrt(max(g^2 - g_cal^2, 0))``,
+    ``g`` the cycle's :func:`prior_gap` and ``g_cal`` the RMS gap on the validation cycles (a
+    :func:`sigma_of` entry's ``prior_gap``; with per-point ones, their inverse-distance-squared mean
+    of squares at the cycle's speed and load, as :func:`point_sigma`). Where the network departs
+    from its prior more than it did where it was validated (an extrapolation of the network, which
+    the validation cycles do not hold), that excess is added to its error bar; at a trained point
+    it is about zero. None without a calibrated gap."""
+    if cal.get("prior_gap") is None:
+        return None
+    s = np.asarray(speed_rpm, dtype=np.float64)
+    rows = [r for r in cal.get("points") or () if r.get("prior_gap") is not None]
+    out = {}
+    for f in FIGURES:
+        g = np.asarray(gap[f], dtype=np.float64)
+        g = g.reshape(g.shape[0], -1)
+        known = [r for r in rows if r["prior_gap"][f] is not None]
+        if known:
+            w = _weights(known, float(cal["speed_scale_rpm"]), cal["load_scale_nm"], s, load_nm)
+            base2 = np.sum(w * np.array([r["prior_gap"][f] ** 2 for r in known])[:, None], axis=0) / np.sum(w, axis=0)
+        else:
+            v = cal["prior_gap"][f]
+            base2 = np.full(s.shape, np.nan if v is None else v * v)
+        with np.errstate(invalid="ignore"):
+            out[f] = np.sqrt(np.maximum(g * g - base2[:, None], 0.0))
+        out[f] = np.where(np.isfinite(out[f]), out[f], 0.0)  # no gap known: no term
+    return out
+
+
 def band_of(bundle: Bundle, key: EstimatorKey, cs: CycleSet, errors: CycleErrors) -> dict[str, np.ndarray] | None:
     """The 2-sigma half widths (:func:`half_widths`) of method ``key``'s reconstruction of ``cs``,
     whose per-cycle figures are ``errors`` (:func:`crankpress.model.evaluate.cycle_errors` of
@@ -404,9 +498,15 @@ def band_of(bundle: Bundle, key: EstimatorKey, cs: CycleSet, errors: CycleErrors
     from .estimator import label_of
     from .multi import cycle_speed_rpm, recording_load_nm
 
-    sigma = cycle_sigma(bundle.provenance, label_of(key), cycle_speed_rpm(cs), recording_load_nm(cs))
+    speed, load = cycle_speed_rpm(cs), recording_load_nm(cs)
+    sigma = cycle_sigma(bundle.provenance, label_of(key), speed, load)
     if sigma is None:
         return None
+    cal = sigma_of(bundle.provenance, label_of(key))
+    gap = prior_gap(bundle, key, cs, errors) if cal is not None and cal.get("prior_gap") is not None else None
+    net = None if gap is None or cal is None else gap_sigma(cal, gap, speed, load)
+    if net is not None:
+        sigma = {f: np.sqrt(np.asarray(sigma[f])[:, None] ** 2 + net[f] ** 2) for f in FIGURES}
     imep = errors.imep_pred_bar if errors.imep_pred_bar is not None else np.full(errors.pmax_pred_bar.shape, np.nan)
     return half_widths(sigma, errors.pmax_pred_bar, imep)
 

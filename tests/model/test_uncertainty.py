@@ -174,6 +174,28 @@ def test_cycle_sigma_adds_the_map_term_in_quadrature():
     np.testing.assert_allclose(s0["pmax_pct"], [3.0])
 
 
+def test_the_network_term_is_its_gap_to_its_prior_beyond_the_validated_one():
+    cal = {"pmax_pct": 1.0, "theta_deg": 0.1, "imep_pct": 1.0, "cycles": 20, "speed_scale_rpm": 1000.0,
+           "load_scale_nm": None, "prior_gap": {"pmax_pct": 0.5, "theta_deg": 0.05, "imep_pct": None},
+           "points": [{"speed_rpm": 1000.0, "load_nm": None, "prior_gap": {"pmax_pct": 0.3, "theta_deg": 0.0,
+                                                                            "imep_pct": None}},
+                      {"speed_rpm": 2000.0, "load_nm": None, "prior_gap": {"pmax_pct": 0.4, "theta_deg": 0.1,
+                                                                            "imep_pct": None}}]}
+    gap = {"pmax_pct": np.array([[0.3, 0.5], [0.2, 1.3]]), "theta_deg": np.array([[0.3, 0.0], [0.2, 0.1]]),
+           "imep_pct": np.full((2, 2), 4.0)}
+    net = U.gap_sigma(cal, gap, np.array([1000.0, 1500.0]), None)
+    # at 1000 rpm the validated gap is 0.3: a cycle that departs no more adds nothing, 0.5 adds 0.4
+    np.testing.assert_allclose(net["pmax_pct"][0], [0.0, 0.4], atol=1e-12)
+    # half-way the validated gap^2 is the mean of the squares, 0.125
+    np.testing.assert_allclose(net["pmax_pct"][1], [0.0, np.sqrt(1.69 - 0.125)])
+    np.testing.assert_allclose(net["theta_deg"], [[0.3, 0.0], [np.sqrt(0.04 - 0.005), np.sqrt(0.01 - 0.005)]])
+    np.testing.assert_allclose(net["imep_pct"], 0.0)  # no validated gap of IMEP: no term
+    # one recording (no points): its pooled gap everywhere; without a gap in the calibration: no term
+    one = U.gap_sigma({k: v for k, v in cal.items() if k != "points"}, gap, np.array([1000.0, 1500.0]), None)
+    np.testing.assert_allclose(one["pmax_pct"], np.sqrt(np.maximum(gap["pmax_pct"] ** 2 - 0.25, 0.0)))
+    assert U.gap_sigma({k: v for k, v in cal.items() if k != "prior_gap"}, gap, 1000.0, None) is None
+
+
 def test_half_widths_coverage_and_wide_cycles():
     sigma = {"pmax_pct": np.array([1.0, 4.0]), "theta_deg": 0.5, "imep_pct": 2.0}
     pmax = np.array([[50.0, 40.0], [50.0, 40.0]])
@@ -285,7 +307,12 @@ def test_predict_adds_the_map_term_at_the_cycles_speed(engine_b, tmp_path):
     per = {"pmax_pct": 3.0, "theta_deg": 0.5, "imep_pct": 2.0}
     doc_map = {"format": 1, "points": [[1000.0, None], [1400.0, 15.0]], "speed_scale_rpm": 100.0,
                "load_scale_nm": None, "per_distance": per}
-    model = _edited_model(engine_b, tmp_path, lambda d: d["provenance"].__setitem__("map_uncertainty", doc_map))
+    def edit(doc):  # the map term alone: the network's gap to its prior left out, as a model without it
+        doc["provenance"]["map_uncertainty"] = doc_map
+        for entry in doc["provenance"]["uncertainty"]["methods"].values():
+            entry.pop("prior_gap", None)
+
+    model = _edited_model(engine_b, tmp_path, edit)
     out = tmp_path / "pred.mcap"
     assert main(["predict", "--model", str(model), str(engine_b / "b_p.mcap"), "-o", str(out), "-q"]) == 0
     rec = open_recording(out)
@@ -353,6 +380,7 @@ def test_the_band_covers_90_to_99_percent_at_each_trained_point_of_engine_d(engi
     bundle = t.trained
     doc = bundle.provenance["uncertainty"]
     assert doc["format"] == 2 and len(doc["methods"]["RAGD"]["points"]) == 2
+    assert all(r["prior_gap"]["pmax_pct"] >= 0 for r in doc["methods"]["RAGD"]["points"])  # RAGD on its prior
     own = [r["pmax_pct"] for r in doc["methods"]["RAGD"]["points"]]
     assert own[0] > 2.0 * own[1]  # 1000/20 is the harder point
     for cs, part in zip(t.sets, t.parts, strict=True):
