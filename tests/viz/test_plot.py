@@ -323,8 +323,11 @@ def test_the_cycles_figure_shows_the_error_bar_predict_wrote(files, tmp_path, ke
     method = pr.metadata["prediction"]["method"]  # the default model predict wrote
     sigma = json.loads(model.read_text())["provenance"]["uncertainty"]["methods"][method]
     assert sigma["cycles"] == 5 and pr.metadata["prediction"]["band"]["cycles"] == 5
-    np.testing.assert_allclose(pr.bands["pmax_bar"], 2 * sigma["pmax_pct"] / 100 * pr.figures["pmax_bar"], rtol=1e-9)
-    np.testing.assert_allclose(pr.bands["theta_pmax_deg"], 2 * sigma["theta_deg"], rtol=1e-9)
+    # at least 2 sigma of the validation cycles; more on a cycle where a network departs further from
+    # its prior than on them (model.uncertainty.gap_sigma), so exactly that on most
+    for band, base in ((pr.bands["pmax_bar"], 2 * sigma["pmax_pct"] / 100 * pr.figures["pmax_bar"]),
+                       (pr.bands["theta_pmax_deg"], np.full(pr.bands["theta_pmax_deg"].shape, 2 * sigma["theta_deg"]))):
+        assert np.all(band >= base * (1 - 1e-9)) and np.mean(np.isclose(band, base, rtol=1e-9)) > 0.5
     assert np.all(pr.bands["pmax_bar"] > 0)
     svg = tmp_path / "cycles.svg"
     assert main(["plot", str(files[key]), "--what", "cycles", "-o", str(svg)]) == 0
