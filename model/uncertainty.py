@@ -324,7 +324,7 @@ def sigma_of(provenance: Mapping[str, Any], label: str) -> dict[str, Any] | None
         out["speed_scale_rpm"] = _number(doc, "speed_scale_rpm", top, positive=True)
         out["load_scale_nm"] = None if doc.get("load_scale_nm") is None else _number(doc, "load_scale_nm", top,
                                                                                        positive=True)
-        points = []
+        points: list[dict[str, Any]] = []
         for i, r in enumerate(rows):
             at = f"{where}points[{i}]."
             load = None if r.get("load_nm") is None else _number(r, "load_nm", at)
