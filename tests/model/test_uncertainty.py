@@ -390,3 +390,27 @@ def test_the_band_covers_90_to_99_percent_at_each_trained_point_of_engine_d(engi
         half = U.band_of(bundle, EstimatorKind.RAGD, cs, whole)
         shares = U.coverage(scored, {f: v[part.test] for f, v in half.items()})
         assert all(0.90 <= shares[f] <= 0.99 for f in U.FIGURES), shares
+
+
+@pytest.mark.slow
+def test_a_model_of_format_1_predicts_the_band_it_did(engine_b, tmp_path):
+    """A calibration written before the per-point sigmas and the network's term: its pooled sigma,
+    2 sigma of it on every cycle, whatever the network does."""
+    from crankpress.cli import main
+    from crankpress.recording import blocks as B
+    from crankpress.recording.reader import open_recording
+
+    old = {"format": 1, "confidence": 0.9,
+           "methods": {"RAGD": {"pmax_pct": 0.7, "theta_deg": 0.2, "imep_pct": 1.5, "cycles": 40}}}
+    model = _edited_model(engine_b, tmp_path, lambda d: d["provenance"].__setitem__("uncertainty", old))
+    out = tmp_path / "pred.mcap"
+    assert main(["predict", "--model", str(model), str(engine_b / "b_p.mcap"), "-o", str(out), "-q",
+                 "--method", "ragd"]) == 0
+    rec = open_recording(out)
+    band = rec.metadata["prediction"]["band"]
+    assert band["confidence"] == 0.9 and band["per_point"] is False and band["sigma"]["pmax_pct"] == 0.7
+    cm = [b for _, _, b in rec.iter_messages(["/model/cycles"]) if isinstance(b, B.CycleMetrics)]
+    assert len(cm) > 100
+    for m in cm:
+        assert m.pmax_band_bar == pytest.approx(2 * 0.7 / 100 * m.pmax_bar, rel=1e-9)
+        assert m.theta_pmax_band_deg == pytest.approx(0.4, rel=1e-9)
