@@ -10,7 +10,9 @@ points, per point (:func:`calibrate`, :func:`calibrate_points`), as plain JSON u
 at its speed and load (:func:`point_sigma`). An optional map term
 (``provenance["map_uncertainty"]``, written by the map check) grows with the distance of a
 cycle's speed and load from the trained points (:func:`map_sigma`); the two add in quadrature
-(:func:`cycle_sigma`). ``predict`` writes the 2-sigma half widths
+(:func:`cycle_sigma`). For a network on a prior, a cycle whose figures lie further from the
+prior's than on the validation cycles adds that excess (:func:`prior_gap`, :func:`gap_sigma`;
+:func:`band_of` adds all three). ``predict`` writes the 2-sigma half widths
 (:func:`half_widths`, :data:`BAND_FIELDS`) and warns beyond :data:`MAX_BAND_PCT`;
 :func:`coverage` says how often the true figure lies inside them (docs/model.md, "The error bar").
 
