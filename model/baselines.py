@@ -19,6 +19,7 @@ stores itself as plain data.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -415,6 +416,28 @@ class InverseModel:
         flat = np.asarray(u, dtype=np.float64).reshape(-1, np.shape(u)[-1])
         return self._segment(flat, np.repeat(flat[:1], self._history_rows(), axis=0), None)[0]
 
+    def _chained_variables(self, u: np.ndarray, chains: Sequence[np.ndarray] | None) -> np.ndarray:
+        """:meth:`_record_variables` of the cycles ``u`` (n, spc, channels), each run of ``chains`` one record.
+
+        ``chains``: index arrays into the cycles of ``u`` that together hold every cycle once, each a
+        run of consecutive cycles of one recording in recording order (:func:`crankpress.model.multi.
+        consecutive_runs`): the history and the driveline filter's state carry from cycle to cycle of
+        a run wherever its cycles lie in ``u``, bit for bit as a record of the run alone. None: ``u``
+        is one record.
+        """
+        if chains is None:
+            return self._record_variables(u)
+        u = np.asarray(u, dtype=np.float64)
+        order = np.concatenate([np.asarray(c, dtype=np.intp) for c in chains]) if len(chains) else np.zeros(0, np.intp)
+        if order.size != u.shape[0] or not np.array_equal(np.sort(order), np.arange(u.shape[0])):
+            raise ValueError(f"chains hold {order.size} cycle indices; they must hold each of the {u.shape[0]} "
+                             "cycles once")
+        parts = [self._record_variables(u[np.asarray(c, dtype=np.intp)]) for c in chains if len(c)]
+        out = np.empty((u.shape[0] * u.shape[1], parts[0].shape[1]))
+        rows = (order[:, None] * u.shape[1] + np.arange(u.shape[1])[None, :]).reshape(-1)
+        out[rows] = np.concatenate(parts)
+        return out
+
     def _segment(self, flat: np.ndarray, history: np.ndarray,
                  filter_state: tuple | None) -> tuple[np.ndarray, tuple | None, np.ndarray]:
         """:meth:`_variables` of a segment, the recursive state after it (none here) and the rows
@@ -460,11 +483,18 @@ class InverseModel:
         return np.einsum("wfg,wf->wg", Vt, gain * uty)
 
     def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
-            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> InverseModel:
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None,
+            chains: Sequence[np.ndarray] | None = None) -> InverseModel:
         """Least squares on the training cycles; ``K``, window and ridge chosen on ``u_val``/``d_val``
-        (without them on the last fifth of the training cycles, then refitted on all)."""
+        (without them on the last fifth of the training cycles, then refitted on all).
+
+        ``chains``: the runs of consecutive cycles among the training cycles followed by the
+        validation cycles (:meth:`_chained_variables`; needs validation cycles); None: the training
+        cycles one record, the validation cycles another."""
         d = np.asarray(d_train, dtype=np.float64)
         u = np.asarray(u_train, dtype=np.float64)
+        if chains is not None and (u_val is None or d_val is None or len(d_val) == 0):
+            raise ValueError("InverseModel.fit: chains need the validation cycles they index")
         if u_val is None or d_val is None or len(d_val) == 0:
             if d.shape[0] < 2:
                 raise ValueError("InverseModel needs at least 2 training cycles without validation cycles")
@@ -474,7 +504,11 @@ class InverseModel:
         else:
             full = None
         self.samples_per_cycle = d.shape[1]
-        v_tr, v_val = self._record_variables(u), self._record_variables(u_val)
+        if chains is None:
+            v_tr, v_val = self._record_variables(u), self._record_variables(u_val)
+        else:
+            v_all = self._chained_variables(np.concatenate([u, np.asarray(u_val, dtype=np.float64)]), chains)
+            v_tr, v_val = v_all[:u.shape[0] * d.shape[1]], v_all[u.shape[0] * d.shape[1]:]
         d_val = np.asarray(d_val, dtype=np.float64)
         idx_val = np.tile(np.arange(d.shape[1]), d_val.shape[0])
         best = None
@@ -499,7 +533,8 @@ class InverseModel:
         _, self.order, self.window_deg, pick = best
         u, d = full if full is not None else (u, d)
         n_w = self._n_window(self.window_deg)
-        self.centre, self.half_range, uty, s, Vt = self._solve(self._record_variables(u), d, self.order, n_w)
+        v_fit = self._record_variables(u) if full is not None else v_tr
+        self.centre, self.half_range, uty, s, Vt = self._solve(v_fit, d, self.order, n_w)
         per_ridge = np.stack([self._coefficients(uty, s, Vt, r) for r in self.ridges])
         self.coef = per_ridge[pick, np.arange(pick.size)]
         self.samples_per_cycle = d.shape[1]
@@ -524,6 +559,14 @@ class InverseModel:
                              f"these have {spc} (another angle grid step)")
         idx = np.tile(np.arange(spc), n_cyc)
         return self._predict_flat(self._record_variables(u), idx).reshape(n_cyc, spc)
+
+    def predict_chained(self, u: np.ndarray, chains: Sequence[np.ndarray] | None) -> np.ndarray:
+        """:meth:`predict` of cycles ``u`` whose runs ``chains`` are each one record (:meth:`_chained_variables`)."""
+        if self.coef is None:
+            raise ValueError("InverseModel is not trained: call fit first")
+        n_cyc, spc = np.shape(u)[:2]
+        idx = np.tile(np.arange(spc), n_cyc)
+        return self._predict_flat(self._chained_variables(u, chains), idx).reshape(n_cyc, spc)
 
     def initial_state(self) -> KinematicHistory:
         """At the start of a record (cycle position 0, no history)."""

@@ -100,6 +100,33 @@ def interleaved_blocks(train_per_point: Sequence[np.ndarray], block_cycles: int)
     return np.concatenate(order) if order else np.zeros(0, dtype=int)
 
 
+def consecutive_runs(cycles: np.ndarray, index: np.ndarray) -> list[np.ndarray]:
+    """The runs of consecutive cycles among the cycles ``index`` (into a CycleSet of cycle numbers
+    ``cycles``, e.g. one of :func:`concat_cycle_sets`), as index arrays into ``index``, each run in
+    recording order.
+
+    Cycle ``index[j]`` continues a run that ends at ``index[i]`` when it is the next cycle of the
+    CycleSet (``index[j] == index[i] + 1``) with the next cycle number: blocks of one recording
+    presented apart (:func:`interleaved_blocks`), or its training then validation cycles, join into
+    one run; a dropped cycle or another recording starts a new one.
+    """
+    index = np.asarray(index, dtype=np.intp)
+    cycles = np.asarray(cycles)
+    where = {int(c): j for j, c in enumerate(index)}
+    runs: list[list[int]] = []
+    done = np.zeros(index.size, dtype=bool)
+    for j in np.argsort(index, kind="stable"):
+        if done[j]:
+            continue
+        run, k = [int(j)], int(index[j])
+        while (k + 1) in where and k + 1 < cycles.size and cycles[k + 1] == cycles[k] + 1 and not done[where[k + 1]]:
+            k += 1
+            run.append(where[k])
+        done[run] = True
+        runs.append(run)
+    return [np.asarray(r, dtype=np.intp) for r in runs]
+
+
 @dataclass(frozen=True)
 class MultiSplit:
     """Cycles of several recordings, concatenated, and how they are used.

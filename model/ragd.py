@@ -344,18 +344,27 @@ class RagdEstimator:
     prior: Estimator | None = None
 
     def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
-            d_val: np.ndarray | None = None, *, progress: Progress | None = None) -> RagdEstimator:
-        """Train by :func:`train_narx`; the validation cycles choose the epoch (required)."""
+            d_val: np.ndarray | None = None, *, progress: Progress | None = None,
+            chains: Any = None) -> RagdEstimator:
+        """Train by :func:`train_narx`; the validation cycles choose the epoch (required). ``chains``: the
+        runs of consecutive cycles among the training then validation cycles, for an inverse-model
+        prior (:meth:`crankpress.model.baselines.InverseModel.fit`); the network ignores them."""
+        from crankpress.model.baselines import InverseModel
+
         if u_val is None or d_val is None:
             raise ValueError(f"{type(self).__name__} chooses its epoch on validation cycles: give u_val and d_val")
         scaling, base = self.scaling, {}
-        if self.prior is not None:
+        if isinstance(self.prior, InverseModel) and chains is not None:
+            self.prior.fit(u_train, d_train, u_val, d_val, chains=chains)
+            both = self.prior.predict_chained(np.concatenate([u_train, u_val]), chains)
+            base = {"base_train": both[:len(u_train)], "base_val": both[len(u_train):]}
+        elif self.prior is not None:
             self.prior.fit(u_train, d_train, u_val, d_val)
             base = {"base_train": self.prior.predict(u_train), "base_val": self.prior.predict(u_val)}
-            if scaling is not None:
-                resid = Scaling.fit(u_train, np.asarray(d_train, dtype=np.float64) - base["base_train"])
-                scaling = replace(scaling, target_offset_bar=resid.target_offset_bar,
-                                  target_scale_bar=resid.target_scale_bar)
+        if self.prior is not None and scaling is not None:
+            resid = Scaling.fit(u_train, np.asarray(d_train, dtype=np.float64) - base["base_train"])
+            scaling = replace(scaling, target_offset_bar=resid.target_offset_bar,
+                              target_scale_bar=resid.target_scale_bar)
         self.result = train_narx(u_train, d_train, u_val, d_val, self.narx, self.config,
                                  teacher_forced=self.teacher_forced, scaling=scaling, progress=progress, **base)
         self.model = self.result.model

@@ -334,11 +334,15 @@ def identified_driveline(sets: Sequence[CycleSet], parts: Sequence[Split], cs: C
                               "trained_firing_hz": [min(fire), max(fire)], "used": used}
     if not fit.explains_torque:  # nothing to compare (e.g. a negative inertia)
         return None, record
+    from .multi import consecutive_runs
+
     u, d = input_arrays(cs, inputs), cs.merged_bar
+    chains = consecutive_runs(cs.cycles, np.concatenate([split.train, split.val]))
     for name, opts in (("without", {}), ("with", driveline_options(fit))):
         est = LaggedInverse(**cols, step_deg=cs.step_deg, **opts)
-        est.fit(u[split.train], d[split.train], u[split.val], d[split.val])
-        record[f"validation_rmse_bar_{name}"] = float(np.sqrt(np.mean((est.predict(u[split.val]) - d[split.val]) ** 2)))
+        est.fit(u[split.train], d[split.train], u[split.val], d[split.val], chains=chains)
+        p_val = est.predict_chained(u[np.concatenate([split.train, split.val])], chains)[len(split.train):]
+        record[f"validation_rmse_bar_{name}"] = float(np.sqrt(np.mean((p_val - d[split.val]) ** 2)))
     return (fit if used else None), record
 
 
@@ -422,11 +426,16 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
             ragd=replace(ragd or RagdConfig(), **grid), theta0_deg=theta0, step_deg=cs.step_deg,
             baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry(), prior=prior, alone=alone,
             driveline=driveline)
+    from .multi import consecutive_runs
+
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
+    # the inverse models' history and driveline filter run on through each recording's consecutive cycles
+    chains = consecutive_runs(cs.cycles, np.concatenate([split.train, split.val])) if len(split.val) else None
     curves: dict[str, Any] = {}
     for name, est in estimators.items():
         label = label_of(name)
-        est.fit(utr, dtr, uval, dval, progress=_labelled(progress, label))
+        chained = {"chains": chains} if isinstance(est, (InverseModel, RagdEstimator)) and chains else {}
+        est.fit(utr, dtr, uval, dval, progress=_labelled(progress, label), **chained)
         if isinstance(est, RagdEstimator):
             assert est.result is not None  # set by fit
             curves[label] = {k: v.tolist() for k, v in est.result.curves.items()}
