@@ -30,6 +30,7 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, ClassVar
 
@@ -345,7 +346,7 @@ class RagdEstimator:
 
     def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
             d_val: np.ndarray | None = None, *, progress: Progress | None = None,
-            chains: Any = None) -> RagdEstimator:
+            chains: Sequence[np.ndarray] | None = None) -> RagdEstimator:
         """Train by :func:`train_narx`; the validation cycles choose the epoch (required). ``chains``: the
         runs of consecutive cycles among the training then validation cycles, for an inverse-model
         prior (:meth:`crankpress.model.baselines.InverseModel.fit`); the network ignores them."""
