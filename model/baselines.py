@@ -620,6 +620,7 @@ class LaggedInverse(InverseModel):
     driveline_hz: float = 0.0
     driveline_zeta: float = 0.0
     driveline_inertia_ratio: float = 0.0
+    coupling: tuple = ()  # a nonlinear coupling (model/coupling.py FIELDS order); () = none
 
     @staticmethod
     def _samples(lags_deg: tuple, step_deg: float) -> tuple[int, ...]:
@@ -662,8 +663,17 @@ class LaggedInverse(InverseModel):
         ``J_e alpha = T_engine + T_c`` and the dynamometer side a spring-damper to an inertia,
         ``T_c = -J_d (c s + k) / (J_d s^2 + c s + k) alpha`` in time, so ``J_e alpha_c`` is the
         engine's own torque at every speed. ``filter_state``: ``(z, z')`` before the rows (None:
-        zero, the start of a record). Without a mode: the rows and the state unchanged.
+        zero, the start of a record). Without a mode: the rows and the state unchanged. With a
+        nonlinear ``coupling`` instead: :func:`crankpress.model.coupling.decouple`.
         """
+        if self.coupling and flat.shape[0]:
+            from .coupling import decouple
+
+            assert self.alpha_index is not None and self.omega_index is not None  # __post_init__
+            out = flat.copy()
+            out[:, self.alpha_index], carry = decouple(flat[:, self.alpha_index], flat[:, self.omega_index],
+                                                       self.step_deg, self.coupling, filter_state)
+            return out, carry
         if not self.driveline_hz > 0.0 or flat.shape[0] == 0:
             return flat, filter_state
         assert self.alpha_index is not None and self.omega_index is not None  # __post_init__
@@ -687,7 +697,8 @@ class LaggedInverse(InverseModel):
         """As :meth:`InverseModel.to_dict`, with ``lags_deg`` and the driveline mode (0 Hz: none)."""
         return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg],
                 "driveline_hz": float(self.driveline_hz), "driveline_zeta": float(self.driveline_zeta),
-                "driveline_inertia_ratio": float(self.driveline_inertia_ratio)}
+                "driveline_inertia_ratio": float(self.driveline_inertia_ratio),
+                **({"coupling": [float(v) for v in self.coupling]} if self.coupling else {})}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -699,7 +710,12 @@ class LaggedInverse(InverseModel):
         if hz != 0.0 and not (hz > 0.0 and 0.0 <= zeta < 1.0 and ratio >= 0.0):
             raise ValueError(f"LaggedInverse: driveline_hz {hz}, driveline_zeta {zeta}, driveline_inertia_ratio "
                              f"{ratio}: need a frequency > 0 (0: none), 0 <= damping ratio < 1, a ratio >= 0")
-        if hz > 0.0 and (self.omega_index is None or self.alpha_index is None):
+        from .coupling import FIELDS
+
+        if self.coupling and len(self.coupling) != len(FIELDS):
+            raise ValueError(f"LaggedInverse: coupling has {len(self.coupling)} values; expected {len(FIELDS)} "
+                             f"({', '.join(FIELDS)})")
+        if (hz > 0.0 or self.coupling) and (self.omega_index is None or self.alpha_index is None):
             raise ValueError("LaggedInverse: a driveline mode needs both the speed (omega) and acceleration (alpha) "
                              "inputs")
 
@@ -714,4 +730,5 @@ class LaggedInverse(InverseModel):
     def _extra_fields(cls, data: dict) -> dict:
         """``lags_deg`` and the driveline options (files without them: none, as before)."""
         return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]),
-                **{k: float(data.get(k, 0.0)) for k in ("driveline_hz", "driveline_zeta", "driveline_inertia_ratio")}}
+                **{k: float(data.get(k, 0.0)) for k in ("driveline_hz", "driveline_zeta", "driveline_inertia_ratio")},
+                "coupling": tuple(float(v) for v in data.get("coupling", ()))}

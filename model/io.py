@@ -454,6 +454,10 @@ def _check_inverse_model(doc: Mapping[str, Any], where: str) -> None:
                           ("driveline_inertia_ratio", 1.0e3, "an inertia ratio >= 0")):
         if key in doc:
             _number(where, key, doc[key], 0.0, hi, rule)
+    if "coupling" in doc:  # a nonlinear coupling (model/coupling.py FIELDS)
+        from .coupling import FIELDS
+
+        _numbers(where, "coupling", doc["coupling"], -1.0e9, 1.0e9, "finite", size=len(FIELDS))
     for key, bound in (("centre", MAX_INPUT_UNITS), ("half_range", MAX_INPUT_UNITS), ("coef", MAX_COEFFICIENT_BAR)):
         _weights(f"{where}: {key}", _array(where, key, doc[key], (None, None)), bound)
     if not np.all(np.asarray(doc["half_range"], dtype=np.float64) > 0):

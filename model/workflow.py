@@ -25,6 +25,7 @@ import numpy as np
 
 from ..wording import plural
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
+from .coupling import CouplingFit
 from .driveline import DrivelineFit, firing_hz, identify_driveline
 from .estimator import Estimator, EstimatorKind, Progress, key_of, label_of
 from .evaluate import cycle_errors, summarise
@@ -271,7 +272,7 @@ def _kinematic_columns(inputs: Sequence[str]) -> _KinematicColumns:
 DRIVELINE_CLIP = 100.0
 
 
-def driveline_options(fit: DrivelineFit | None) -> dict[str, Any]:
+def driveline_options(fit: DrivelineFit | CouplingFit | None) -> dict[str, Any]:
     """:class:`LaggedInverse` options of an identified driveline (none for None)."""
     if fit is None:
         return {}
@@ -279,7 +280,7 @@ def driveline_options(fit: DrivelineFit | None) -> dict[str, Any]:
 
 
 def make_prior(prior: EstimatorKind | None, inputs: Sequence[str], step_deg: float,
-               driveline: DrivelineFit | None = None) -> Estimator | None:
+               driveline: DrivelineFit | CouplingFit | None = None) -> Estimator | None:
     """The untrained prior ``prior`` (a key of :data:`PRIORS`) on ``inputs``; None for None.
 
     ``driveline``: the lagged inverse regresses on the acceleration decoupled from it
@@ -299,13 +300,14 @@ def make_prior(prior: EstimatorKind | None, inputs: Sequence[str], step_deg: flo
 
 #: ``TrainSettings.driveline``: identify the driveline for the lagged-inverse prior (used when
 #: :func:`identified_driveline`'s rule says so), or leave it out.
-DRIVELINE_CHOICES = ("identify", "none")
+DRIVELINE_CHOICES = ("identify", "none", "nonlinear")
 #: Provenance key of the driveline identification (:func:`identified_driveline`).
 DRIVELINE_KEY = "driveline"
 
 
 def identified_driveline(sets: Sequence[CycleSet], parts: Sequence[Split], cs: CycleSet, split: Split,
-                         inputs: Sequence[str]) -> tuple[DrivelineFit | None, dict[str, Any]]:
+                         inputs: Sequence[str],
+                         nonlinear: bool = False) -> tuple[DrivelineFit | CouplingFit | None, dict[str, Any]]:
     """The driveline the lagged-inverse prior decouples the acceleration from, and what decided it.
 
     The rule: with two or more recordings, every cylinder indicated and the measured ``alpha``
@@ -315,7 +317,9 @@ def identified_driveline(sets: Sequence[CycleSet], parts: Sequence[Split], cs: C
     (``split.val`` of the concatenated ``cs``) do not decide: they lie at the trained speeds,
     where the lags fit the mode's response without the driveline; their RMS error with and
     without is recorded. Returns ``(fit or None, record)``, ``record`` plain data for the
-    bundle's provenance (:data:`DRIVELINE_KEY`).
+    bundle's provenance (:data:`DRIVELINE_KEY`). ``nonlinear``: where the linear driveline is not
+    used, also a nonlinear coupling (:func:`crankpress.model.coupling.identify_coupling`), used when
+    :attr:`~crankpress.model.coupling.CouplingFit.explains_torque` (record ``coupling``).
     """
     cols = _kinematic_columns(inputs)
     n_cyl = sets[0].engine.corrected_geometry().n_cylinders
@@ -332,6 +336,14 @@ def identified_driveline(sets: Sequence[CycleSet], parts: Sequence[Split], cs: C
     used = fit.matters((min(fire), max(fire)))
     record: dict[str, Any] = {**fit.to_dict(), "residual_ratio": fit.residual_ratio,
                               "trained_firing_hz": [min(fire), max(fire)], "used": used}
+    if nonlinear and not used:
+        from .coupling import identify_coupling
+
+        nl = identify_coupling([c for c, _ in trained], [t for _, t in trained], linear=fit)
+        record["coupling"] = {"used": False, "reason": "no brake torque (test_point.load_nm) recorded"} if nl is None \
+            else {**nl.to_dict(), "residual_ratio": nl.residual_ratio, "used": nl.explains_torque}
+        if nl is not None and nl.explains_torque:
+            return nl, record
     if not fit.explains_torque:  # nothing to compare (e.g. a negative inertia)
         return None, record
     u, d = input_arrays(cs, inputs), cs.merged_bar
@@ -361,7 +373,8 @@ def driveline_text(record: dict[str, Any] | None) -> str | None:
 def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float,
                        step_deg: float, baselines: bool = True, scaling: Scaling | None = None,
                        geometry: EngineGeometry | None = None, prior: EstimatorKind | None = None,
-                       alone: bool = False, driveline: DrivelineFit | None = None) -> dict[EstimatorKey, Estimator]:
+                       alone: bool = False,
+                       driveline: DrivelineFit | CouplingFit | None = None) -> dict[EstimatorKey, Estimator]:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     RAGD on the prior ``prior`` (:data:`PRIORS`); with ``alone`` (and a prior) also RAGD
@@ -397,7 +410,7 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
                  progress: LabelledProgress | None = None, provenance: dict[str, Any] | None = None,
                  scaling: Scaling | None = None, estimators: dict[EstimatorKey, Estimator] | None = None,
                  prior: EstimatorKind | None = None, alone: bool = False,
-                 driveline: DrivelineFit | None = None) -> Bundle:
+                 driveline: DrivelineFit | CouplingFit | None = None) -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
     ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
@@ -673,8 +686,9 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     if announce is not None:
         announce(out)
     driveline = None
-    if prior is EstimatorKind.LAGGED_INVERSE and s.driveline == "identify":
-        driveline, prov[DRIVELINE_KEY] = identified_driveline(sets, parts, cs, split, s.inputs)
+    if prior is EstimatorKind.LAGGED_INVERSE and s.driveline != "none":
+        driveline, prov[DRIVELINE_KEY] = identified_driveline(sets, parts, cs, split, s.inputs,
+                                                              nonlinear=s.driveline == "nonlinear")
     bundle = train_bundle(cs, s.inputs, split, narx=narx, ragd=ragd, baselines=s.baselines, progress=progress,
                           provenance=prov, scaling=scaling, prior=prior, alone=s.alone, driveline=driveline)
     if len(sets) > 1:  # the per-recording cycle lists are in "recordings"

@@ -118,7 +118,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--driveline", choices=D.DRIVELINE_CHOICES, default=D.DRIVELINE,
                    help="with the lagged-inverse prior and every cylinder indicated: identify the driveline "
                         "from the training cycles' torque balance and use it where its mode lies near the "
-                        "trained firing frequencies (identify, the default), or never (none); docs/model.md")
+                        "trained firing frequencies (identify, the default), or never (none); nonlinear: where the "
+                        "linear one is not used, also fit a dual-mass-flywheel coupling (lash, stop, friction; needs "
+                        "the recordings' brake torque) and use it where it explains the torque; docs/model.md")
     p.add_argument("--inputs", type=_inputs, default=("alpha", "omega"),
                    help="exogenous inputs: alpha (processed acceleration), omega (speed), alpha_synth "
                         "(synthesised from measured pressure), phase_sin and phase_cos (where in the firing "

@@ -24,7 +24,7 @@ SEED = 0
 SPLIT_CYCLES = (100, 40, 10)
 
 #: ``DRIVELINE_CHOICES`` and ``TrainSettings.driveline`` (model/workflow.py).
-DRIVELINE_CHOICES = ("identify", "none")
+DRIVELINE_CHOICES = ("identify", "none", "nonlinear")
 DRIVELINE = "identify"
 
 #: ``--prior``: ``AUTO_PRIOR`` and the spelling of every prior of ``PRIORS`` (model/workflow.py).

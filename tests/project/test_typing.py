@@ -125,6 +125,7 @@ ANNOTATED_MODULES = [
     "crankpress.model.evaluate",
     "crankpress.model.io",
     "crankpress.model.kernels",
+    "crankpress.model.coupling",
     "crankpress.model.driveline",
     "crankpress.model.map_check",
     "crankpress.model.multi",

@@ -1,0 +1,129 @@
+"""The nonlinear coupling (dual-mass flywheel) the lagged inverse can decouple: kernel, streaming, files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from crankpress.model import coupling as C
+from crankpress.model.baselines import LaggedInverse
+from crankpress.model.io import ModelFileError, check_values
+
+SPC = 720
+#: A dual-mass flywheel's coupling: first stage at 5 Hz with the crank held, 0.4 deg free play, a stop
+#: six times stiffer 2 deg beyond it, friction, a speed loop with a 5 ms lag, a constant load.
+COUPLING = {"hz": 5.0, "lash_deg": 0.4, "stop_twist_deg": 2.0, "stiffness_ratio": 6.0, "zeta": 0.05,
+            "friction_rad_s2": 3.0, "ground_per_s": 8.0, "ground_lag_s": 0.005, "inertia_ratio": 3.0,
+            "load_c0": 40.0, "load_c_omega": 0.0, "load_c_alpha": 0.0, "load_c_omega_alpha": 0.0,
+            "alpha_rms_init": 500.0}
+VALUES = tuple(COUPLING[k] for k in C.FIELDS)
+
+
+def _firing(n_samples, rng, speed_rad_s=150.0):
+    """A firing-order acceleration (1.5 per revolution) with noise and a speed ripple, per 1-deg sample."""
+    th = np.deg2rad(np.arange(n_samples))
+    alpha = 900.0 * np.sin(1.5 * th) + 150.0 * rng.standard_normal(n_samples)
+    omega = speed_rad_s + 2.0 * np.sin(1.5 * th + 0.3)
+    return alpha, omega
+
+
+def _reference(alpha, omega, state):
+    """The same ODE by scipy's solve_ivp, the acceleration held over each sample's step."""
+    c = COUPLING
+    w1 = 2 * math.pi * c["hz"]
+    a = 0.5 * math.radians(c["lash_deg"])
+    z, zd, wbar, a2, y = state
+    out = []
+    for al, om in zip(alpha, omega, strict=True):
+        dt = math.radians(1.0) / om
+        f = 1.0 - math.exp(-dt / C.LOAD_TAU_S)
+        wbar += f * (om - wbar)
+        a2 += f * (al * al - a2)
+        force = al + c["load_c0"]
+
+        def rhs(_t, s, force=force, dwe=om - wbar):
+            spring = C.spring_twist(np.array(s[0]), c["lash_deg"], c["stop_twist_deg"], c["stiffness_ratio"])
+            g = w1 * w1 * float(spring) + 2 * c["zeta"] * w1 * s[1] + c["friction_rad_s2"] * math.tanh(
+                s[1] / C.FRICTION_RATE_RAD_S)
+            u = c["ground_per_s"] * (dwe - s[1])
+            return [s[1], force - g + s[2], (u - s[2]) / c["ground_lag_s"]]
+
+        sol = solve_ivp(rhs, (0.0, dt), [z, zd, y], method="DOP853", rtol=1e-11, atol=1e-13)
+        z, zd, y = sol.y[:, -1]
+        out.append(z)
+    assert a > 0
+    return np.array(out)
+
+
+@pytest.mark.slow
+def test_the_kernel_is_the_ode_solved_by_scipy():
+    alpha, omega = _firing(400, np.random.default_rng(2))
+    state = C.initial_state(VALUES, 1.0, float(omega[0]))
+    # the static twist of the load: beyond the free play, the spring carrying it
+    stat = C.spring_twist(np.array(state[0]), COUPLING["lash_deg"], COUPLING["stop_twist_deg"],
+                          COUPLING["stiffness_ratio"]) * (2 * math.pi * COUPLING["hz"]) ** 2
+    assert float(stat) == pytest.approx(COUPLING["load_c0"], rel=1e-6)
+    z, zd, g, _ = C.coupling_filter(alpha, omega, 1.0, VALUES, state)
+    ref = _reference(alpha, omega, state)
+    assert np.ptp(ref) > math.radians(2.0)  # the twist swings across the free play and the stop
+    assert np.max(np.abs(z - ref)) < 1e-7  # rad; RK4 at the sample's step against an adaptive 8th order
+
+
+def test_the_coupling_streams_bit_identically_however_cut():
+    alpha, omega = _firing(3 * SPC, np.random.default_rng(5))
+    whole = C.coupling_filter(alpha, omega, 1.0, VALUES)
+    state, parts = None, []
+    for lo, hi in ((0, 1), (1, 500), (500, 1501), (1501, alpha.size)):
+        z, _, g, state = C.coupling_filter(alpha[lo:hi], omega[lo:hi], 1.0, VALUES, state)
+        parts.append(g)
+    np.testing.assert_array_equal(np.concatenate(parts), whole[2])
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    """A lagged inverse on the decoupled acceleration, fitted on random kinematics (2 points)."""
+    rng = np.random.default_rng(7)
+    u = []
+    for speed in (110.0, 200.0):
+        a, w = _firing(6 * SPC, rng, speed)
+        u.append(np.stack([a, w], axis=1).reshape(6, SPC, 2))
+    u_all = np.concatenate(u)
+    d = 5.0 + 0.01 * np.abs(u_all[..., 0]) + 0.001 * u_all[..., 1]
+    est = LaggedInverse(omega_index=1, alpha_index=0, step_deg=1.0, coupling=VALUES, clip=100.0)
+    return est.fit(u_all[[0, 1, 2, 6, 7, 8]], d[[0, 1, 2, 6, 7, 8]], u_all[[3, 9]], d[[3, 9]]), u_all
+
+
+def test_the_prior_on_a_coupling_streams_as_it_predicts(fitted):
+    est, u = fitted
+    rec = u[6:]
+    whole = est.predict(rec)
+    state, out = est.initial_state(), []
+    flat = rec.reshape(-1, 2)
+    for lo, hi in ((0, 7), (7, 1000), (1000, 2880), (2880, flat.shape[0])):
+        state, p = est.predict_stream(state, flat[lo:hi])
+        out.append(p)
+    np.testing.assert_array_equal(np.concatenate(out), whole.reshape(-1))
+    # the coupling changes what the prior sees: the same fit without it predicts otherwise
+    plain = LaggedInverse(omega_index=1, alpha_index=0, step_deg=1.0, clip=100.0)
+    assert not np.allclose(est.decoupled(flat, None)[0], plain.decoupled(flat, None)[0])
+
+
+def test_a_model_file_holds_the_coupling_and_old_files_have_none(fitted):
+    est, u = fitted
+    doc = est.to_dict()
+    assert doc["coupling"] == list(VALUES)
+    check_values("lagged_inverse", {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in doc.items()},
+                 "model.json")
+    back = LaggedInverse.from_dict(doc)
+    np.testing.assert_array_equal(back.predict(u[6:8]), est.predict(u[6:8]))
+    old = {k: v for k, v in doc.items() if k != "coupling"}
+    assert LaggedInverse.from_dict(old).coupling == ()
+    assert "coupling" not in LaggedInverse(omega_index=1, alpha_index=0).to_dict()
+    with pytest.raises(ModelFileError, match="coupling"):
+        check_values("lagged_inverse", {**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                           for k, v in doc.items()}, "coupling": list(VALUES[:5])}, "model.json")
+    with pytest.raises(ValueError, match="coupling has 3 values"):
+        LaggedInverse(omega_index=1, alpha_index=0, coupling=(1.0, 2.0, 3.0))
