@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from crankpress.model._jit import njit
+from crankpress.model.driveline import RESIDUAL_RATIO_MAX
 
 if TYPE_CHECKING:
     from crankpress.process.dataset import CycleSet
@@ -49,9 +50,9 @@ FRICTION_RATE_RAD_S = 0.05
 #: RK4 steps per sample of the angle grid (the acceleration held over the sample's step).
 SUBSTEPS = 2
 #: The nonlinear coupling is used when its torque residual is at most this share of the better of
-#: the linear driveline's and no driveline's (the rule, :meth:`CouplingFit.explains_torque`). Chosen
-#: while looking at engine d (0.5: ratios came out there, see docs/model.md).
-COUPLING_RATIO_MAX = 0.7
+#: the linear driveline's and no driveline's (the rule, :meth:`CouplingFit.explains_torque`):
+#: the linear rule's value (:data:`crankpress.model.driveline.RESIDUAL_RATIO_MAX`), not tuned here.
+COUPLING_RATIO_MAX = RESIDUAL_RATIO_MAX
 #: The parameters' order in :meth:`CouplingFit.prior_options` (a model file's ``coupling`` list).
 FIELDS = ("hz", "lash_deg", "stop_twist_deg", "stiffness_ratio", "zeta", "friction_rad_s2", "ground_per_s",
           "ground_lag_s", "inertia_ratio", "load_c0", "load_c_omega", "load_c_alpha", "load_c_omega_alpha",
@@ -316,6 +317,34 @@ def _solve(runs: Sequence[tuple[Any, float]], d: dict[str, float], jd: float) ->
     return coef, float(np.sqrt(np.mean((y - a @ coef) ** 2)))
 
 
+def fit_runs(runs: Sequence[tuple[Any, float]], jd_kg_m2: float, *,
+             maxiter: int = 300) -> tuple[dict[str, float], float, np.ndarray, float]:
+    """The search of :func:`identify_coupling` on torque-balance rows: ``runs`` of ``(rows, brake torque
+    N m)`` (rows as :func:`crankpress.model.driveline.torque_rows` gives them), ``J_d`` to start from.
+
+    Returns the coupling (:data:`FIELDS` keys of the search), ``J_d``, the coefficients of
+    :func:`_design` and the RMS torque residual, N m.
+    """
+    from scipy.optimize import minimize
+
+    jd = float(jd_kg_m2)
+    best = min(({**START, "hz": f, "stop_twist_deg": s} for f in GRID_HZ for s in GRID_STOP_DEG),
+               key=lambda d: _solve(runs, d, jd)[1])
+    for _ in range(2):
+        def objective(x: np.ndarray, jd: float = jd) -> float:
+            d = _unpack(x)
+            return _solve(runs, d, jd)[1] if d is not None else np.inf
+
+        res = minimize(objective, _pack(best), method="Nelder-Mead",
+                       options={"maxiter": maxiter, "xatol": 1e-3, "fatol": 1e-6})
+        best = _unpack(res.x) or best
+        coef = _solve(runs, best, jd)[0]
+        if coef[3] > 0.0:
+            jd = float(coef[3])
+    coef, rms = _solve(runs, best, jd)
+    return best, jd, coef, rms
+
+
 def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray], *, linear: Any = None,
                       maxiter: int = 300) -> CouplingFit | None:
     """The nonlinear coupling that best explains the training cycles' torque balance.
@@ -329,8 +358,6 @@ def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray]
     cycles (its inertia starts ``J_d``; its residuals are the rule's reference). Returns None when a
     recording has no brake torque.
     """
-    from scipy.optimize import minimize
-
     from .driveline import torque_rows
 
     loads = [brake_torque_nm(cs) for cs in sets]
@@ -340,30 +367,13 @@ def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray]
             for r in torque_rows(cs, np.asarray(c))]
     mean_j = float(np.mean([r.mean_recip_inertia_per_kg for r, _ in runs]))
 
-    def solve(d: dict[str, float], jd: float) -> tuple[np.ndarray, float]:
-        return _solve(runs, d, jd)
-
     je0 = float(getattr(linear, "engine_inertia_kg_m2", float("nan")))
     ratio0 = float(getattr(linear, "inertia_ratio", float("nan")))
     if not (je0 > 0.0):
         a0, y0 = _design(runs, {**START, "hz": 5.0}, 1.0)
         c0 = np.linalg.lstsq(a0[:, [0, 1, 2, *range(4, a0.shape[1])]], y0, rcond=None)[0]
         je0 = float(c0[0] + c0[1] * mean_j)
-    jd = je0 * (ratio0 if ratio0 > 0.0 else INERTIA_RATIO_START)
-    best = min(({**START, "hz": f, "stop_twist_deg": s} for f in GRID_HZ for s in GRID_STOP_DEG),
-               key=lambda d: solve(d, jd)[1])
-    for _ in range(2):
-        def objective(x: np.ndarray, jd: float = jd) -> float:
-            d = _unpack(x)
-            return solve(d, jd)[1] if d is not None else np.inf
-
-        res = minimize(objective, _pack(best), method="Nelder-Mead",
-                       options={"maxiter": maxiter, "xatol": 1e-3, "fatol": 1e-6})
-        best = _unpack(res.x) or best
-        coef = solve(best, jd)[0]
-        if coef[3] > 0.0:
-            jd = float(coef[3])
-    coef, rms = solve(best, jd)
+    best, jd, coef, rms = fit_runs(runs, je0 * (ratio0 if ratio0 > 0.0 else INERTIA_RATIO_START), maxiter=maxiter)
     je = float(coef[0] + coef[1] * mean_j)
     # the load plane: T_load / J_d against the recordings' mean speed and RMS acceleration
     feats, target = [], []

@@ -127,3 +127,42 @@ def test_a_model_file_holds_the_coupling_and_old_files_have_none(fitted):
                                            for k, v in doc.items()}, "coupling": list(VALUES[:5])}, "model.json")
     with pytest.raises(ValueError, match="coupling has 3 values"):
         LaggedInverse(omega_index=1, alpha_index=0, coupling=(1.0, 2.0, 3.0))
+
+
+#: The coupling of the identification test (the search starts elsewhere: module START, GRID_*).
+TRUTH = {"hz": 4.0, "lash_deg": 0.3, "stop_twist_deg": 2.5, "stiffness_ratio": 6.0, "zeta": 0.05,
+         "friction_rad_s2": 4.0, "ground_per_s": 8.0}
+J_D, J_0, MASS = 0.3, 0.1, 0.4
+
+
+def _rows(speed_rad_s, load_nm, rng, n_cycles=20):
+    """Torque-balance rows of a two-inertia crank train whose coupling is :data:`TRUTH` (as torque_rows)."""
+    from types import SimpleNamespace
+
+    alpha, omega = _firing(n_cycles * SPC, rng, speed_rad_s)
+    vals = [{**TRUTH, "ground_lag_s": 0.0, "inertia_ratio": 1.0, "load_c0": load_nm / J_D}.get(k, 0.0)
+            for k in C.FIELDS]
+    g = C.coupling_filter(alpha, omega, 1.0, vals)[2]
+    recip = 0.01 * np.sin(np.deg2rad(np.arange(alpha.size)) * 3.0) * alpha
+    torque = J_0 * alpha + MASS * recip + J_D * g + 0.02 * (omega - omega.mean()) + 12.0
+    keep = np.zeros(alpha.size, dtype=bool)
+    keep[SPC:-SPC:4] = True
+    return SimpleNamespace(alpha=alpha, omega=omega, recip=recip, torque=torque, keep=keep, step_deg=1.0,
+                           samples_per_cycle=SPC, mean_recip_inertia_per_kg=0.0), load_nm
+
+
+@pytest.mark.slow
+def test_the_search_recovers_a_dual_mass_flywheel_from_its_torque_balance():
+    rng = np.random.default_rng(11)
+    runs = [_rows(110.0, 5.0, rng), _rows(200.0, 12.0, rng)]
+    found, jd, coef, rms = C.fit_runs(runs, 3.0 * J_0)
+    torque_rms = float(np.sqrt(np.mean(np.concatenate([r.torque[r.keep] - r.torque[r.keep].mean() for r, _ in runs])
+                                       ** 2)))
+    assert rms < 0.01 * torque_rms  # N m
+    assert jd == pytest.approx(J_D, rel=0.03)
+    assert found["hz"] == pytest.approx(TRUTH["hz"], rel=0.01)
+    assert found["stiffness_ratio"] == pytest.approx(TRUTH["stiffness_ratio"], rel=0.05)
+    stop = 0.5 * found["lash_deg"] + found["stop_twist_deg"]  # where the stop begins
+    assert stop == pytest.approx(0.5 * TRUTH["lash_deg"] + TRUTH["stop_twist_deg"], abs=0.15)
+    assert found["lash_deg"] == pytest.approx(TRUTH["lash_deg"], abs=0.2)
+    assert coef[0] == pytest.approx(J_0, rel=0.02)
