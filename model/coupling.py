@@ -360,10 +360,11 @@ def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray]
     """
     from .driveline import torque_rows
 
-    loads = [brake_torque_nm(cs) for cs in sets]
-    if any(v is None for v in loads):
+    given = [brake_torque_nm(cs) for cs in sets]
+    loads = [float(v) for v in given if v is not None]
+    if len(loads) != len(given):
         return None
-    runs = [(r, float(t)) for cs, c, t in zip(sets, fit_cycles, loads, strict=True)
+    runs = [(r, t) for cs, c, t in zip(sets, fit_cycles, loads, strict=True)
             for r in torque_rows(cs, np.asarray(c))]
     mean_j = float(np.mean([r.mean_recip_inertia_per_kg for r, _ in runs]))
 
@@ -381,7 +382,7 @@ def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray]
         idx = np.asarray(c, dtype=np.intp)
         w, a = float(cs.omega_rad_s[idx].mean()), float(np.sqrt((cs.alpha_rad_s2[idx] ** 2).mean()))
         feats.append([1.0, w, a, w * a])
-        target.append(float(t) / jd)
+        target.append(t / jd)
     lc = np.linalg.lstsq(np.array(feats), np.array(target), rcond=None)[0]
     a_init = float(np.mean([f[2] for f in feats]))
     return CouplingFit(**best, inertia_ratio=jd / je if je > 0 else float("nan"), load_c0=float(lc[0]),
