@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -166,3 +167,26 @@ def test_the_search_recovers_a_dual_mass_flywheel_from_its_torque_balance():
     assert stop == pytest.approx(0.5 * TRUTH["lash_deg"] + TRUTH["stop_twist_deg"], abs=0.15)
     assert found["lash_deg"] == pytest.approx(TRUTH["lash_deg"], abs=0.2)
     assert coef[0] == pytest.approx(J_0, rel=0.02)
+
+
+def _fit(**kw):
+    base = {k: v for k, v in COUPLING.items() if k in {f.name for f in dataclasses.fields(C.CouplingFit)}}
+    return C.CouplingFit(**{**base, "rms_linear_nm": 10.0, "rms_without_nm": 14.0, **kw})
+
+
+def test_the_rule_takes_the_coupling_where_it_explains_the_torque_clearly_better():
+    assert C.COUPLING_RATIO_MAX == 0.7
+    assert _fit(rms_nm=6.9).explains_torque  # 0.69 of the better (linear) fit's residual
+    assert not _fit(rms_nm=7.1).explains_torque
+    assert _fit(rms_nm=9.0, rms_linear_nm=float("nan")).explains_torque  # no linear fit: 0.64 of none's
+    assert not _fit(rms_nm=1.0, inertia_ratio=-1.0).explains_torque  # unphysical values
+    assert not _fit(rms_nm=1.0, stiffness_ratio=0.5).explains_torque
+
+
+def test_the_prior_of_a_coupling_decouples_it_unclipped():
+    from crankpress.model.estimator import EstimatorKind
+    from crankpress.model.workflow import DRIVELINE_CLIP, make_prior
+
+    est = make_prior(EstimatorKind.LAGGED_INVERSE, ("alpha", "omega"), 1.0, _fit(rms_nm=1.0))
+    assert isinstance(est, LaggedInverse)
+    assert est.coupling == VALUES and est.clip == DRIVELINE_CLIP and est.driveline_hz == 0.0
