@@ -25,7 +25,7 @@ import numpy as np
 
 from ..wording import plural
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
-from .coupling import CouplingFit
+from .coupling import COUPLING_RATIO_MAX, CouplingFit
 from .driveline import DrivelineFit, firing_hz, identify_driveline
 from .estimator import Estimator, EstimatorKind, Progress, key_of, label_of
 from .evaluate import cycle_errors, summarise
@@ -366,8 +366,18 @@ def driveline_text(record: dict[str, Any] | None) -> str | None:
              f"{record['inertia_ratio']:.2f}, torque residual {record['residual_ratio']:.0%} of that without it")
     if record["used"]:
         return f"{found}; the prior regresses on the acceleration decoupled from it"
-    return (f"{found}; not used (it must explain the torque and its coupled mode lie near the trained firing "
+    text = (f"{found}; not used (it must explain the torque and its coupled mode lie near the trained firing "
             f"frequencies, {lo:.0f}-{hi:.0f} Hz)")
+    nl = record.get("coupling")
+    if nl is None:
+        return text
+    if "hz" not in nl:
+        return f"{text}; dual-mass-flywheel coupling not identified ({nl['reason']})"
+    return (f"{text}; dual-mass-flywheel coupling identified: {nl['hz']:.2f} Hz first stage, free play "
+            f"{nl['lash_deg']:.2f} deg, stop after {nl['stop_twist_deg']:.2f} deg ({nl['stiffness_ratio']:.1f} times "
+            f"stiffer), torque residual {nl['residual_ratio']:.0%} of the better linear fit's; "
+            + ("the prior regresses on the acceleration decoupled from it" if nl["used"]
+               else f"not used (it must leave at most {COUPLING_RATIO_MAX:.0%} of it)"))
 
 
 def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdConfig, theta0_deg: float,

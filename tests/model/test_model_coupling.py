@@ -190,3 +190,16 @@ def test_the_prior_of_a_coupling_decouples_it_unclipped():
     est = make_prior(EstimatorKind.LAGGED_INVERSE, ("alpha", "omega"), 1.0, _fit(rms_nm=1.0))
     assert isinstance(est, LaggedInverse)
     assert est.coupling == VALUES and est.clip == DRIVELINE_CLIP and est.driveline_hz == 0.0
+
+
+def test_train_says_what_it_found_and_whether_it_decouples_it():
+    from crankpress.model.workflow import driveline_text
+
+    rec = {"hz": 5.2, "two_inertia_hz": 6.0, "zeta": 0.1, "inertia_ratio": -0.99, "residual_ratio": 0.67,
+           "trained_firing_hz": [25.0, 50.0], "used": False,
+           "coupling": {**_fit(rms_nm=7.7).to_dict(), "residual_ratio": 0.77, "used": False}}
+    line = driveline_text(rec)
+    assert "coupling identified: 5.00 Hz first stage, free play 0.40 deg, stop after 2.00 deg" in line
+    assert line.endswith("not used (it must leave at most 70% of it)")
+    rec["coupling"] = {"used": False, "reason": "no brake torque (test_point.load_nm) recorded"}
+    assert driveline_text(rec).endswith("coupling not identified (no brake torque (test_point.load_nm) recorded)")
