@@ -277,6 +277,10 @@ GRID_STOP_DEG = (1.0, 3.0, 8.0)
 START = {"lash_deg": 0.5, "stiffness_ratio": 5.0, "zeta": 0.05, "friction_rad_s2": 5.0, "ground_per_s": 5.0}
 #: Dynamometer-side inertia over the engine's to start from when the linear fit gives none.
 INERTIA_RATIO_START = 3.0
+#: Passes over a run's first cycle that start its twist in the identification (:func:`warm_state`; chosen).
+WARMUP_PASSES = 3
+#: Friction (rad/s^2) and damping to ground (1/s) of the start at the linear fit's mode: next to none.
+LINEAR_START_FRICTION = 0.01
 
 
 def _unpack(x: np.ndarray) -> dict[str, float] | None:
@@ -292,6 +296,16 @@ def _pack(d: dict[str, float]) -> np.ndarray:
                      1e-3)), math.log(d["zeta"]), math.log(d["friction_rad_s2"]), math.log(d["ground_per_s"])])
 
 
+def warm_state(rows: Any, values: Sequence[float]) -> tuple:
+    """The state a run's first cycle returns the coupling to after :data:`WARMUP_PASSES` passes over it from
+    rest (an approximation of its periodic steady state, as the linear identification starts from)."""
+    first = slice(0, rows.samples_per_cycle)
+    state = None
+    for _ in range(WARMUP_PASSES):
+        state = coupling_filter(rows.alpha[first], rows.omega[first], rows.step_deg, values, state)[3]
+    return state
+
+
 def _design(runs: Sequence[tuple[Any, float]], d: dict[str, float], jd: float) -> tuple[np.ndarray, np.ndarray]:
     """The torque balance's columns (J_0, m, c_1, J_d, C_r...) over the fitted samples of ``runs`` ((rows,
     brake torque N m) pairs) with the coupling ``d`` (:data:`FIELDS` keys) on ``J_d``, and the gas torque."""
@@ -299,7 +313,7 @@ def _design(runs: Sequence[tuple[Any, float]], d: dict[str, float], jd: float) -
     for i, (r, t) in enumerate(runs):
         vals = [d.get(k, 0.0) for k in FIELDS]
         vals[FIELDS.index("load_c0")] = t / jd
-        g = coupling_filter(r.alpha, r.omega, r.step_deg, vals)[2]
+        g = coupling_filter(r.alpha, r.omega, r.step_deg, vals, warm_state(r, vals))[2]
         k = r.keep
         consts = np.zeros((int(k.sum()), len(runs)))
         consts[:, i] = 1.0
@@ -317,19 +331,20 @@ def _solve(runs: Sequence[tuple[Any, float]], d: dict[str, float], jd: float) ->
     return coef, float(np.sqrt(np.mean((y - a @ coef) ** 2)))
 
 
-def fit_runs(runs: Sequence[tuple[Any, float]], jd_kg_m2: float, *,
-             maxiter: int = 300) -> tuple[dict[str, float], float, np.ndarray, float]:
+def fit_runs(runs: Sequence[tuple[Any, float]], jd_kg_m2: float, *, maxiter: int = 300,
+             starts: Sequence[dict[str, float]] = ()) -> tuple[dict[str, float], float, np.ndarray, float]:
     """The search of :func:`identify_coupling` on torque-balance rows: ``runs`` of ``(rows, brake torque
     N m)`` (rows as :func:`crankpress.model.driveline.torque_rows` gives them), ``J_d`` to start from.
 
+    ``starts``: more starting points beside the grid (e.g. the linear fit's mode, :func:`identify_coupling`).
     Returns the coupling (:data:`FIELDS` keys of the search), ``J_d``, the coefficients of
     :func:`_design` and the RMS torque residual, N m.
     """
     from scipy.optimize import minimize
 
     jd = float(jd_kg_m2)
-    best = min(({**START, "hz": f, "stop_twist_deg": s} for f in GRID_HZ for s in GRID_STOP_DEG),
-               key=lambda d: _solve(runs, d, jd)[1])
+    grid = [{**START, "hz": f, "stop_twist_deg": s} for f in GRID_HZ for s in GRID_STOP_DEG]
+    best = min([*grid, *starts], key=lambda d: _solve(runs, d, jd)[1])
     for _ in range(2):
         def objective(x: np.ndarray, jd: float = jd) -> float:
             d = _unpack(x)
@@ -374,7 +389,14 @@ def identify_coupling(sets: Sequence[CycleSet], fit_cycles: Sequence[np.ndarray]
         a0, y0 = _design(runs, {**START, "hz": 5.0}, 1.0)
         c0 = np.linalg.lstsq(a0[:, [0, 1, 2, *range(4, a0.shape[1])]], y0, rcond=None)[0]
         je0 = float(c0[0] + c0[1] * mean_j)
-    best, jd, coef, rms = fit_runs(runs, je0 * (ratio0 if ratio0 > 0.0 else INERTIA_RATIO_START), maxiter=maxiter)
+    # the linear fit's mode as one more start (no free play, no stop, next to no friction): on a linear
+    # driveline the search then starts at least as well as the linear fit
+    hz0, zeta0 = float(getattr(linear, "hz", float("nan"))), float(getattr(linear, "zeta", float("nan")))
+    starts = [{**START, "hz": hz0, "zeta": zeta0, "lash_deg": 0.0, "stop_twist_deg": 0.0,
+               "friction_rad_s2": LINEAR_START_FRICTION, "ground_per_s": LINEAR_START_FRICTION}] \
+        if hz0 > 0.0 and 0.0 < zeta0 < 0.95 else []
+    best, jd, coef, rms = fit_runs(runs, je0 * (ratio0 if ratio0 > 0.0 else INERTIA_RATIO_START), maxiter=maxiter,
+                                   starts=starts)
     je = float(coef[0] + coef[1] * mean_j)
     # the load plane: T_load / J_d against the recordings' mean speed and RMS acceleration
     feats, target = [], []

@@ -143,7 +143,9 @@ def _rows(speed_rad_s, load_nm, rng, n_cycles=20):
     alpha, omega = _firing(n_cycles * SPC, rng, speed_rad_s)
     vals = [{**TRUTH, "ground_lag_s": 0.0, "inertia_ratio": 1.0, "load_c0": load_nm / J_D}.get(k, 0.0)
             for k in C.FIELDS]
-    g = C.coupling_filter(alpha, omega, 1.0, vals)[2]
+    # started where the identification starts a run (its first cycle's state after passes over it)
+    start = C.warm_state(SimpleNamespace(alpha=alpha, omega=omega, step_deg=1.0, samples_per_cycle=SPC), vals)
+    g = C.coupling_filter(alpha, omega, 1.0, vals, start)[2]
     recip = 0.01 * np.sin(np.deg2rad(np.arange(alpha.size)) * 3.0) * alpha
     torque = J_0 * alpha + MASS * recip + J_D * g + 0.02 * (omega - omega.mean()) + 12.0
     keep = np.zeros(alpha.size, dtype=bool)
@@ -155,7 +157,7 @@ def _rows(speed_rad_s, load_nm, rng, n_cycles=20):
 @pytest.mark.slow
 def test_the_search_recovers_a_dual_mass_flywheel_from_its_torque_balance():
     rng = np.random.default_rng(11)
-    runs = [_rows(110.0, 5.0, rng), _rows(200.0, 12.0, rng)]
+    runs = [_rows(110.0, 5.0, rng), _rows(110.0, 12.0, rng), _rows(200.0, 5.0, rng), _rows(200.0, 12.0, rng)]
     found, jd, coef, rms = C.fit_runs(runs, 3.0 * J_0)
     torque_rms = float(np.sqrt(np.mean(np.concatenate([r.torque[r.keep] - r.torque[r.keep].mean() for r, _ in runs])
                                        ** 2)))
