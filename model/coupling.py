@@ -17,7 +17,8 @@ low-passed speed and RMS acceleration fitted on the training recordings (whose b
 test point's ``load_nm``, is known). The engine's own acceleration is ``alpha + r g`` (``r = J_d /
 J_e``): what :class:`~crankpress.model.baselines.LaggedInverse` regresses on (:func:`decouple`).
 
-The state ``(z, z', omega_bar, alpha^2_bar)`` is carried from sample to sample and across blocks, so
+The state ``(z, z', omega_bar, alpha^2_bar, y)`` (``y`` the lagged damping to ground) is carried from
+sample to sample and across blocks, so
 a stream gives the same numbers however it is cut. :func:`identify_coupling` fits the parameters
 to the training cycles' torque balance (the gas torque of every cylinder from the measured
 pressures, as :func:`crankpress.model.driveline.torque_rows`).
@@ -230,8 +231,8 @@ def coupling_filter(alpha_rad_s2: np.ndarray, omega_rad_s: np.ndarray, step_deg:
         Angle grid step, deg.
     values : sequence of float
         The coupling (:meth:`CouplingFit.prior_options`, :data:`FIELDS` order).
-    state : sequence of 4 float, optional
-        ``(z, z', omega_bar, alpha^2_bar)`` before the first sample; None: the start of a record
+    state : sequence of 5 float, optional
+        ``(z, z', omega_bar, alpha^2_bar, y)`` before the first sample; None: the start of a record
         (:func:`initial_state`).
     """
     a = np.ascontiguousarray(alpha_rad_s2, dtype=np.float64)
@@ -300,9 +301,10 @@ def warm_state(rows: Any, values: Sequence[float]) -> tuple:
     """The state a run's first cycle returns the coupling to after :data:`WARMUP_PASSES` passes over it from
     rest (an approximation of its periodic steady state, as the linear identification starts from)."""
     first = slice(0, rows.samples_per_cycle)
-    state = None
+    state: tuple | None = None
     for _ in range(WARMUP_PASSES):
         state = coupling_filter(rows.alpha[first], rows.omega[first], rows.step_deg, values, state)[3]
+    assert state is not None  # WARMUP_PASSES >= 1
     return state
 
 
