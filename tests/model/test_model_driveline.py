@@ -7,23 +7,13 @@ import json
 import numpy as np
 import pytest
 import scipy.signal
+from helpers.driveline import MODE, SPC
+from helpers.driveline import kinematic_record as _record
 
 from crankpress.model.baselines import KinematicHistory, LaggedInverse, driveline_filter
 from crankpress.model.io import ModelFileError, check_values
 
-SPC = 720
 LAGS = (3.0, 6.0, 10.0, 15.0, 20.0)
-#: A mode between the firing frequencies of a three-cylinder at 1000 and 2000 rpm (25-50 Hz, seen
-#: on the crank as 17 Hz with the crank held, the dynamometer 3.5 times the engine's inertia).
-MODE = {"driveline_hz": 17.0, "driveline_zeta": 0.03, "driveline_inertia_ratio": 3.5}
-
-
-def _record(n_cycles, rng, speed_rad_s):
-    """Random smooth acceleration and a speed ripple around ``speed_rad_s``, (n, SPC, 2)."""
-    n = n_cycles * SPC
-    a = np.convolve(rng.standard_normal(n + 40), np.ones(8) / 8, mode="same")[20:20 + n] * 3000.0
-    w = speed_rad_s + np.cumsum(rng.standard_normal(n)) * 0.05
-    return np.stack([a, w], axis=1).reshape(n_cycles, SPC, 2)
 
 
 def test_the_filter_is_scipys_zero_order_hold_of_the_mode():

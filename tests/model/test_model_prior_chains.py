@@ -5,20 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers.driveline import MODE, SPC
+from helpers.driveline import kinematic_record as _record
 
 from crankpress.model.baselines import LaggedInverse
 from crankpress.model.multi import consecutive_runs, interleaved_blocks
-
-SPC = 720
-MODE = {"driveline_hz": 17.0, "driveline_zeta": 0.03, "driveline_inertia_ratio": 3.5}
-
-
-def _record(n_cycles, rng, speed_rad_s):
-    """Random smooth acceleration and a speed ripple around ``speed_rad_s``, (n, SPC, 2)."""
-    n = n_cycles * SPC
-    a = np.convolve(rng.standard_normal(n + 40), np.ones(8) / 8, mode="same")[20:20 + n] * 3000.0
-    w = speed_rad_s + np.cumsum(rng.standard_normal(n)) * 0.05
-    return np.stack([a, w], axis=1).reshape(n_cycles, SPC, 2)
 
 
 def test_runs_join_a_recordings_blocks_and_its_validation_cycles():
