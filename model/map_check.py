@@ -44,13 +44,20 @@ MIN_LOPO_POINTS = 3
 #: The figures: key in the map term -> (key of :func:`crankpress.model.evaluate.summarise`, name, unit).
 FIGURES = {"pmax_pct": ("pmax_err_pct", "Pmax", "%"), "theta_deg": ("theta_err_deg", "angle", "deg"),
            "imep_pct": ("imep_err_pct", "net IMEP", "%")}
-#: How much larger a leave-one-point-out error is at a point outside the remaining points' range
-#: (an extrapolation, as at every corner of a grid) than at the same distance between them (where
-#: the map term is asked for). Measured on the simulator's default engine (trained 1000/2000 rpm
-#: x 10/20 Nm, unseen 1500/15: the factor that makes the predicted map term at the unseen point
-#: equal to the prior's bias there, averaged over Pmax, angle and IMEP); checked on another
-#: engine (docs/model.md, "Where to measure next").
-EXTRAPOLATION_FACTOR = 19.0
+def extrapolation_factor(distance: float, base: float) -> float:
+    """How much larger a leave-one-point-out error is at a left-out point outside the others' hull (an
+    extrapolation, as at every corner of a grid) than the interpolation error it stands for, per unit of
+    distance: ``2 (base + distance) / base`` (4 on a 2 x 2 grid), from a Taylor expansion of an error
+    ``f`` with curvature ``f''`` along the line of the points. A line through two points ``base`` apart
+    misses ``f''/2 x (base + distance) x distance`` at ``distance`` beyond them; between them it misses
+    ``f''/2 x x (base - x)``, ``f'' base^2 / 8`` at the middle, ``distance`` ``base / 2`` from each:
+    per unit of distance ``f'' (base + distance) / 2`` against ``f'' base / 4``. Derived, no constant
+    chosen on data; ``base`` <= 0: ValueError."""
+    if base <= 0:
+        raise ValueError(f"the base of an extrapolation must be positive, got {base}")
+    return 2.0 * (base + distance) / base
+
+
 #: A phase turn of the firing response between two neighbouring points beyond which a driveline
 #: mode lies between them, deg (a mode turns it by up to 180 deg; without one it turns a few deg).
 MODE_TURN_DEG = 30.0
@@ -197,16 +204,29 @@ def lopo_per_distance(rows: Sequence[dict[str, Any]]) -> dict[str, float | None]
     point gives the error its absence adds, ``sqrt(rms_lopo^2 - rms_all^2)`` on the same cycles
     (the all-points prior's RMS holds the cycle-to-cycle part and what the prior misses
     everywhere), divided by its distance to the nearest remaining point and, outside their
-    hull, by :data:`EXTRAPOLATION_FACTOR`; the slope is the RMS of these ratios (None without rows)."""
+    hull, by :func:`extrapolation_factor` of that distance and of the base it extrapolates from
+    (the nearest remaining point's distance to its own nearest other); the slope is the RMS of
+    these ratios (None without rows)."""
+    pts = [(float(r["speed_rpm"]), None if r["load_nm"] is None else float(r["load_nm"])) for r in rows]
+    a, b = scales(pts) if pts else (1.0, None)
+    factors = []
+    for n, r in enumerate(rows):
+        others = [p for m, p in enumerate(pts) if m != n]
+        if not r["extrapolation"] or len(others) < 2:
+            factors.append(1.0)
+            continue
+        near = min(others, key=lambda p: distance(p, [pts[n]], a, b))
+        base = distance(near, [p for p in others if p is not near], a, b)
+        factors.append(extrapolation_factor(float(r["distance"]), base) if base > 0 else 1.0)
     out: dict[str, float | None] = {}
     for key in FIGURES:
         ratios = []
-        for r in rows:
+        for r, factor in zip(rows, factors, strict=True):
             lo, al = r["lopo"][key]["rms"], r["all"][key]["rms"]
             if lo is None or al is None or r["distance"] <= 0:
                 continue
             excess = math.sqrt(max(lo * lo - al * al, 0.0))
-            ratios.append(excess / r["distance"] / (EXTRAPOLATION_FACTOR if r["extrapolation"] else 1.0))
+            ratios.append(excess / r["distance"] / factor)
         out[key] = float(math.sqrt(np.mean(np.square(ratios)))) if ratios else None
     return out
 
@@ -224,23 +244,56 @@ def mode_per_distance(suggested: Sequence[dict[str, Any]]) -> dict[str, float]:
     return out
 
 
+def mode_floors(suggested: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The floor of the map term between two trained speeds with a driveline mode between them
+    (a :func:`suggestions` pair along speed with ``mode``), one entry per speed interval:
+    ``{"speed_rpm": [low, high], "sigma": {figure: s}}``. How far off the prior is there depends on
+    how close the mode lies to the asked speed and on how well a decoupled driveline follows it,
+    which the trained points cannot tell (leave one point out on a grid keeps each speed trained at
+    another load). So the band there is stated no narrower than the warning limit of ``predict``:
+    Pmax's sigma is :data:`crankpress.model.uncertainty.MAX_BAND_PCT` / ``BAND_SIGMAS`` (a Pmax no
+    better known than the cycle-to-cycle spread of a firing engine), the other figures' the same
+    share of their own spread on the validation cycles (the RMS over ``rows``, the
+    :func:`leave_one_point_out` rows, of the all-points prior's RMS, against Pmax's)."""
+    from .uncertainty import BAND_SIGMAS, MAX_BAND_PCT
+
+    def rms(key: str) -> float | None:
+        v = [r["all"][key]["rms"] for r in rows if r["all"][key]["rms"] is not None]
+        return float(math.sqrt(np.mean(np.square(v)))) if v else None
+
+    spread = {key: rms(key) for key in FIGURES}
+    pmax = MAX_BAND_PCT / BAND_SIGMAS
+    ref = spread["pmax_pct"]
+    sigma = {key: pmax if key == "pmax_pct" else (pmax * float(v) / ref if v is not None and ref else pmax)
+             for key, v in spread.items()}
+    out: list[dict[str, Any]] = []
+    for sg in suggested:
+        if sg["mode"] and sg["along"] == "speed" and sg.get("speeds_rpm"):
+            span = sorted(float(v) for v in sg["speeds_rpm"])
+            if not any(f["speed_rpm"] == span for f in out):
+                out.append({"speed_rpm": span, "sigma": dict(sigma)})
+    return out
+
+
 def map_uncertainty(rows: Sequence[dict[str, Any]], points: Sequence[tuple[float, float | None]],
-                    suggested: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+                    suggested: Sequence[dict[str, Any]] = (), decoupled: bool = False) -> dict[str, Any]:
     """The map term of the error bar (plain data, :data:`MAP_UNCERTAINTY_KEY`) of a model trained
     at ``points``, from its :func:`leave_one_point_out` ``rows`` and the pairs of :func:`suggestions`.
 
     ``sigma_map(f) = per_distance[f] x d``, ``d`` a cycle's :func:`distance` to the trained points
     with ``speed_scale_rpm`` and ``load_scale_nm``; ``per_distance`` is the larger of
     :func:`lopo_per_distance` and :func:`mode_per_distance` (a leave-one-point-out estimate does
-    not see a mode between two trained speeds when each of them stays trained at another load).
+    not see a mode between two trained speeds when each of them stays trained at another load;
+    none when ``decoupled``, the prior decoupling an identified driveline); ``mode_floors`` the
+    :func:`mode_floors` of the pairs with a mode, decoupled or not.
     """
     a, b = scales(points)
-    lopo, mode = lopo_per_distance(rows), mode_per_distance(suggested)
+    lopo, mode = lopo_per_distance(rows), mode_per_distance(() if decoupled else suggested)
     # a number for every figure (the error bar reads one): a figure no left-out point scored has the mode's slope
     per_distance = {k: max(float(lopo[k] or 0.0), mode[k]) for k in FIGURES}
-    return {"format": 1, "points": [[float(s), None if ld is None else float(ld)] for s, ld in points],
+    return {"format": 2, "points": [[float(s), None if ld is None else float(ld)] for s, ld in points],
             "speed_scale_rpm": float(a), "load_scale_nm": None if b is None else float(b),
-            "per_distance": per_distance}
+            "per_distance": per_distance, "mode_floors": mode_floors(suggested, rows)}
 
 
 def firing_response(cs: CycleSet, index: np.ndarray | None = None) -> complex:
@@ -329,7 +382,7 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
                 f"{span} (firing {fi:.0f}-{fj:.0f} Hz): no mode between them")
         out.append({"speed_rpm": speed, "load_nm": load, "between": [names[trained[m]], names[trained[n]]],
                     "along": along, "turn_deg": turn, "size_ratio": size, "firing_hz": [fi, fj], "mode": mode,
-                    "distance_mid": distance(((si + sj) / 2.0, load), pts, a, b),
+                    "distance_mid": distance(((si + sj) / 2.0, load), pts, a, b), "speeds_rpm": [si, sj],
                     "reason": what})
     def rank(r: dict[str, Any]) -> tuple[bool, float]:
         return not r["mode"], -float(r["turn_deg"]) if r["mode"] else -abs(math.log(float(r["size_ratio"])))
@@ -373,7 +426,8 @@ def map_check(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[s
     if doc["lopo"]:
         rows = doc["lopo"]
         modes = () if driveline is not None else doc["suggestions"]
-        out[MAP_UNCERTAINTY_KEY] = map_uncertainty(rows, [(r["speed_rpm"], r["load_nm"]) for r in rows], modes)
+        out[MAP_UNCERTAINTY_KEY] = map_uncertainty(rows, [(r["speed_rpm"], r["load_nm"]) for r in rows],
+                                                   doc["suggestions"], decoupled=driveline is not None)
         doc["per_distance"] = {"lopo": lopo_per_distance(rows), "mode": mode_per_distance(modes)}
         doc["driveline_decoupled"] = driveline is not None
     out[MAP_CHECK_KEY] = doc

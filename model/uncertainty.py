@@ -44,6 +44,7 @@ if TYPE_CHECKING:
     from .workflow import Bundle, EstimatorKey
 
 __all__ = ["FIGURES", "BAND_FIELDS", "UNCERTAINTY_KEY", "MAP_KEY", "FORMAT", "FORMATS_READ", "MAP_FORMAT",
+           "MAP_FORMATS_READ",
            "CONFIDENCE", "COVERAGE", "BAND_SIGMAS", "MAX_BAND_PCT", "inflation", "figure_errors", "calibrated_sigma",
            "prediction_sigma", "shrunk", "calibrate", "calibrate_points", "prior_gap", "sigma_of", "point_sigma",
            "gap_sigma", "map_sigma", "cycle_sigma", "half_widths", "band_of", "coverage", "wide_cycles"]
@@ -62,8 +63,10 @@ MAP_KEY = "map_uncertainty"
 #: still read and used as written (:data:`FORMATS_READ`).
 FORMAT = 2
 FORMATS_READ = (1, 2)
-#: Version of the map term's document (:func:`map_sigma`).
-MAP_FORMAT = 1
+#: Version of the map term's document (:func:`map_sigma`): 2 adds ``mode_floors``; 1 (without them) is
+#: still read and used as written (:data:`MAP_FORMATS_READ`).
+MAP_FORMAT = 2
+MAP_FORMATS_READ = (1, 2)
 #: Confidence of the small-sample upper bound on sigma of format 1 (:func:`inflation`).
 CONFIDENCE = 0.90
 #: Share of a new error the stated +-:data:`BAND_SIGMAS` band is calibrated to hold (:func:`prediction_sigma`).
@@ -397,20 +400,25 @@ def map_sigma(map_doc: Mapping[str, Any] | None, speed_rpm: ArrayLike, load_nm: 
     ``load_nm`` (the recording's; None: not known): ``per_distance[f] * d``, ``d`` the smallest
     distance ``sqrt(((s - s_i) / a)^2 + ((l - l_i) / b)^2)`` to a trained point ``(s_i, l_i)``
     of ``map_doc`` (``provenance["map_uncertainty"]``); the load term is left out where the
-    document's ``load_scale_nm``, the point's load or ``load_nm`` is None. Zero without a document.
+    document's ``load_scale_nm``, the point's load or ``load_nm`` is None. Between the two speeds
+    ``[lo, hi]`` of a ``mode_floors`` entry (format 2) it is at least that entry's ``sigma[f]`` x
+    ``4 (s - lo)(hi - s) / (hi - lo)^2`` (its value half-way, zero at the trained speeds), at any
+    load. Zero without a document.
 
     Raises
     ------
     ValueError
-        A document that is not ``{"format": 1, "points": [[speed_rpm, load_nm or null], ...],
-        "speed_scale_rpm": a, "load_scale_nm": b or null, "per_distance": {figure: k}}``.
+        A document that is not ``{"format": 1 or 2, "points": [[speed_rpm, load_nm or null], ...],
+        "speed_scale_rpm": a, "load_scale_nm": b or null, "per_distance": {figure: k}}`` (format 2:
+        with ``"mode_floors": [{"speed_rpm": [lo, hi], "sigma": {figure: s}}, ...]``).
     """
     s = np.asarray(speed_rpm, dtype=np.float64)
     if map_doc is None:
         return {f: np.zeros(s.shape) for f in FIGURES}
     where = f"provenance.{MAP_KEY}."
-    if not isinstance(map_doc, Mapping) or map_doc.get("format") != MAP_FORMAT:
-        raise ValueError(f"{where}format must be {MAP_FORMAT}, got {map_doc!r:.80}; run the map check again")
+    if not isinstance(map_doc, Mapping) or map_doc.get("format") not in MAP_FORMATS_READ:
+        raise ValueError(f"{where}format must be one of {MAP_FORMATS_READ}, got {map_doc!r:.80}; run the map check "
+                         "again")
     points = map_doc.get("points")
     if not isinstance(points, list) or not points or not all(isinstance(p, list) and len(p) == 2 for p in points):
         raise ValueError(f"{where}points must be a non-empty list of [speed_rpm, load_nm or null], got {points!r:.80}")
@@ -429,7 +437,26 @@ def map_sigma(map_doc: Mapping[str, Any] | None, speed_rpm: ArrayLike, load_nm: 
         if b is not None and li is not None and load_nm is not None:
             d2 = d2 + ((float(load_nm) - float(li)) / b) ** 2
         d = np.minimum(d, np.sqrt(d2))
-    return {f: k[f] * d for f in FIGURES}
+    out = {f: k[f] * d for f in FIGURES}
+    floors = map_doc.get("mode_floors", []) if map_doc.get("format") == 2 else []
+    if not isinstance(floors, list):
+        raise ValueError(f"{where}mode_floors must be a list of {{'speed_rpm': [lo, hi], 'sigma': {{...}}}}, got "
+                         f"{floors!r:.80}; run the map check again")
+    for i, fl in enumerate(floors):
+        at = f"{where}mode_floors[{i}]."
+        span = fl.get("speed_rpm") if isinstance(fl, Mapping) else None
+        if not isinstance(span, list) or len(span) != 2 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in span) or not span[0] < span[1]:
+            raise ValueError(f"{at}speed_rpm must be [low, high] with low < high, got {span!r:.60}; run the map "
+                             "check again")
+        sig = fl.get("sigma")
+        if not isinstance(sig, Mapping):
+            raise ValueError(f"{at}sigma must be an object of {', '.join(FIGURES)}, got {sig!r:.60}")
+        lo, hi = float(span[0]), float(span[1])
+        shape = np.clip(4.0 * (s - lo) * (hi - s) / (hi - lo) ** 2, 0.0, None)
+        for f in FIGURES:
+            out[f] = np.maximum(out[f], _number(sig, f, f"{at}sigma.") * shape)
+    return out
 
 
 def cycle_sigma(provenance: Mapping[str, Any], label: str, speed_rpm: ArrayLike,

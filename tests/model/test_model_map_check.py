@@ -21,10 +21,10 @@ from crankpress.cli import main
 from crankpress.model.baselines import LaggedInverse
 from crankpress.model.evaluate import cycle_errors
 from crankpress.model.map_check import (
-    EXTRAPOLATION_FACTOR,
     MAP_CHECK_KEY,
     MAP_UNCERTAINTY_KEY,
     MODE_BIAS_PER_RAD,
+    extrapolation_factor,
     map_check,
 )
 from crankpress.model.workflow import Split, cycle_theta0_deg, input_arrays
@@ -107,9 +107,13 @@ def test_leave_one_point_out_against_a_refit_by_hand_and_the_suggestion_between_
         pm = lopo.pmax_err_pct[np.isfinite(lopo.pmax_err_pct)]
         pa = alls.pmax_err_pct[np.isfinite(alls.pmax_err_pct)]
         excess = math.sqrt(max(np.mean(pm ** 2) - np.mean(pa ** 2), 0.0))
-        ratios.append(excess / row["distance"] / (EXTRAPOLATION_FACTOR if row["extrapolation"] else 1.0))
+        # left out 1000: extrapolated 0.4 speed scales beyond 1400-2000 (0.6); left out 2000: 0.6 beyond 1000-1400
+        sp = [r["speed_rpm"] for r in doc["lopo"]]
+        base = None if i == 1 else abs(sp[2 - i] - sp[1]) / prov[MAP_UNCERTAINTY_KEY]["speed_scale_rpm"]
+        factor = 1.0 if base is None else extrapolation_factor(row["distance"], base)
+        ratios.append(excess / row["distance"] / factor)
     mu = prov[MAP_UNCERTAINTY_KEY]
-    assert mu["format"] == 1 and mu["load_scale_nm"] is None  # one load: the load terms dropped
+    assert mu["format"] == 2 and mu["load_scale_nm"] is None  # one load: the load terms dropped
     assert mu["speed_scale_rpm"] == pytest.approx(1000, rel=0.01)
     assert [p[1] for p in mu["points"]] == [10, 10, 10]
     lopo_slope = math.sqrt(np.mean(np.square(ratios)))
@@ -126,6 +130,9 @@ def test_leave_one_point_out_against_a_refit_by_hand_and_the_suggestion_between_
     assert first["distance_mid"] == pytest.approx(0.3, rel=0.02)  # 1700 rpm, 300 rpm from 1400 and 2000
     mode_slope = MODE_BIAS_PER_RAD["pmax_pct"] * np.radians(turn) / first["distance_mid"]
     assert mu["per_distance"]["pmax_pct"] == pytest.approx(max(lopo_slope, mode_slope), rel=1e-6)
+    # the floor between the two speeds the mode lies between, Pmax's at the warning limit of predict
+    [floor] = mu["mode_floors"]
+    assert floor["speed_rpm"] == pytest.approx([1400, 2000], rel=0.01) and floor["sigma"]["pmax_pct"] == 2.5
     assert 1400 < first["speed_rpm"] < 2000 and first["mode"]
     assert first["between"] == ["p1400.mcap", "p2000.mcap"]
     assert first["firing_hz"] == pytest.approx([35, 50], rel=0.01)
@@ -191,3 +198,50 @@ def test_the_distance_of_the_map_term_and_its_scales():
     assert scales([(1000.0, 10.0), (2000.0, None)]) == (1000.0, None)  # a load unknown: the load terms dropped
     assert distance((1500.0, 40.0), [(1000.0, 10.0), (2000.0, None)], 1000.0, None) == pytest.approx(0.5)
     assert scales([(1500.0, 10.0), (1500.0, 30.0)]) == (1500.0, 20.0)  # one speed: scaled by the speed itself
+
+
+def test_the_extrapolation_factor_is_the_taylor_ratio_of_an_extrapolation_to_a_mid_interval_error():
+    # an error with curvature only, f = c x^2: the line through two points `base` apart misses it
+    # by (base + d) d c beyond them and by c base^2 / 4 half-way; per unit of distance, their ratio
+    for base, d in ((1.0, 1.0), (0.4, 0.6), (0.6, 0.4), (2.0, 0.5)):
+        f = np.poly1d([3.0, 0.0, 0.0])
+        line = np.poly1d(np.polyfit([0.0, base], f([0.0, base]), 1))
+        beyond = abs(f(base + d) - line(base + d)) / d
+        middle = abs(f(base / 2) - line(base / 2)) / (base / 2)
+        assert extrapolation_factor(d, base) == pytest.approx(beyond / middle, rel=1e-9)
+    assert extrapolation_factor(1.0, 1.0) == 4.0  # every corner of a 2 x 2 grid
+    with pytest.raises(ValueError, match="base"):
+        extrapolation_factor(1.0, 0.0)
+
+
+@pytest.mark.slow
+def test_between_two_speeds_that_straddle_a_decoupled_mode_the_band_is_not_narrow(points):
+    """The driveline identified and decoupled (the default): the prior is still off half-way
+    between 1400 and 2000 rpm, where the firing frequency crosses the mode, by more than its
+    trained points tell; the map term's floor states a band there that holds it."""
+    from crankpress.model.estimator import EstimatorKind
+    from crankpress.model.uncertainty import BAND_SIGMAS, MAX_BAND_PCT, band_of, coverage
+    from crankpress.model.workflow import TrainSettings, evaluate, train_recordings
+
+    mid = points / "p1700.mcap"
+    if not mid.exists():
+        cal = calibrate_recording(points / "coast.mcap")
+        record(SimTestBed(CFG, speed_rpm=1700, load_nm=10, cycles=CYCLES, seed=110), points / "r1700.mcap",
+               progress=False)
+        process_recording(points / "r1700.mcap", mid, calibration=cal, progress=False)
+    sets = [load_cycles(points / f"p{rpm}.mcap") for rpm in SPEEDS]
+    t = train_recordings(sets, TrainSettings(epochs=2, hidden=2, train_cycles=30, val_cycles=10, gap=0),
+                         names=[f"p{rpm}" for rpm in SPEEDS])
+    mu = t.trained.provenance[MAP_UNCERTAINTY_KEY]
+    assert t.trained.provenance[MAP_CHECK_KEY]["driveline_decoupled"] is True
+    assert [f["speed_rpm"] for f in mu["mode_floors"]] == [pytest.approx([1400, 2000], rel=0.01)]
+    cs = load_cycles(mid)
+    _, per = evaluate(t.trained, cs)
+    key = EstimatorKind.LAGGED_INVERSE
+    half = band_of(t.trained, key, cs, per[key])
+    assert half is not None
+    pct = 100 * half["pmax_band_bar"] / per[key].pmax_pred_bar
+    # 1700 rpm: 4 x 300 x 300 / 600^2 = 1, the floor's full value
+    assert np.nanmin(pct) >= 0.99 * MAX_BAND_PCT / BAND_SIGMAS * BAND_SIGMAS
+    held = coverage(per[key], half)
+    assert held["pmax_pct"] >= 0.9, held

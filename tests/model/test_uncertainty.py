@@ -157,11 +157,28 @@ def test_the_map_term_grows_with_the_distance_to_the_nearest_trained_point():
         == 0.0
     assert float(U.map_sigma(MAP, 1700.0, None)["pmax_pct"]) == pytest.approx(2.0 * 0.6)
     assert all(float(v) == 0.0 for v in U.map_sigma(None, 1234.0, 5.0).values())
-    for bad, what in (({**MAP, "format": 2}, "format"), ({**MAP, "points": []}, "points"),
+    for bad, what in (({**MAP, "format": 3}, "format"), ({**MAP, "points": []}, "points"),
                       ({**MAP, "speed_scale_rpm": 0}, "speed_scale_rpm"),
                       ({**MAP, "per_distance": {"pmax_pct": 1.0}}, "theta_deg")):
         with pytest.raises(ValueError, match=rf"provenance\.map_uncertainty\..*{what}"):
             U.map_sigma(bad, 1000.0, 10.0)
+
+
+def test_the_map_term_has_its_floor_between_two_speeds_that_straddle_a_mode():
+    floor = {"speed_rpm": [1000.0, 2000.0], "sigma": {"pmax_pct": 2.5, "theta_deg": 1.0, "imep_pct": 6.0}}
+    doc = {**MAP, "format": 2, "mode_floors": [floor]}
+    s = np.array([900.0, 1000.0, 1250.0, 1500.0, 2000.0])
+    m, plain = U.map_sigma(doc, s, 10.0), U.map_sigma(MAP, s, 10.0)
+    shape = np.array([0.0, 0.0, 0.75, 1.0, 0.0])  # 4 (s - lo)(hi - s) / (hi - lo)^2 inside, 0 outside
+    for f, v in floor["sigma"].items():
+        np.testing.assert_allclose(m[f], np.maximum(plain[f], v * shape))
+    assert float(U.map_sigma(doc, 1500.0, 10.0)["pmax_pct"]) == 2.5  # above 2.0 x 0.5 of the slope
+    # a document of format 1 reads as written: no floor
+    np.testing.assert_allclose(U.map_sigma({**MAP, "mode_floors": [floor]}, s, 10.0)["pmax_pct"], plain["pmax_pct"])
+    for bad, what in (({**floor, "speed_rpm": [2000.0, 1000.0]}, "speed_rpm"),
+                      ({**floor, "sigma": {"pmax_pct": 1.0}}, "theta_deg")):
+        with pytest.raises(ValueError, match=rf"provenance\.map_uncertainty\.mode_floors\[0\]\..*{what}"):
+            U.map_sigma({**doc, "mode_floors": [bad]}, 1500.0, 10.0)
 
 
 def test_cycle_sigma_adds_the_map_term_in_quadrature():
