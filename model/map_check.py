@@ -16,7 +16,8 @@ From the recordings a model is trained on (each one operating point):
   in speed cannot follow.
 * **The map term of the error bar** (:func:`map_uncertainty`): ``sigma_map = per_distance x d``,
   ``d`` the scaled distance of a cycle's operating point to the nearest trained point,
-  calibrated from the leave-one-point-out errors.
+  calibrated from the leave-one-point-out errors (:func:`extrapolation_factor`), with a floor
+  between two trained speeds that straddle a driveline mode (:func:`mode_floors`).
 
 :func:`map_check` computes all three as plain data for the model's provenance
 (:data:`MAP_CHECK_KEY`, :data:`MAP_UNCERTAINTY_KEY`); :func:`map_check_lines` words them.
