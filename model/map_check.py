@@ -356,7 +356,8 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
     firing frequency crosses it) and those pairs come first, by their turn; the others follow
     by how much the response's size changes (``|ln(H_j / H_i)|``). Each suggestion has
     ``speed_rpm``, ``load_nm``, ``between`` (the two recordings), ``turn_deg``, ``size_ratio``,
-    ``firing_hz`` (at the two points), ``mode`` (a mode between them) and ``reason`` (words).
+    ``firing_hz`` (at the two points), ``speeds_rpm`` (the two points' speeds), ``mode`` (a mode
+    between them) and ``reason`` (words).
     """
     trained = [i for i, p in enumerate(parts) if len(p.train)]
     pts = [point_of(sets[i], parts[i].train) for i in trained]
