@@ -157,7 +157,8 @@ def test_outside_the_trained_speed_range_warns_and_flags_every_cycle(points, mod
                  "-o", str(d / "pred")]) == 0
     err = " ".join(capsys.readouterr().err.split())  # warnings wrap
     assert "warning: fast_p.mcap" in err and "outside the trained speed range" in err
-    assert "inside_p.mcap" not in err
+    # the point inside the range gets no range warning (its band may still warn: 6 training cycles a point)
+    assert not any("inside_p.mcap" in w and "outside the trained" in w for w in err.split("warning: "))
     fast = load_cycles(d / "fast_p.mcap")
     rec = open_recording(d / "pred" / "fast_p_pred.mcap")
     flags = [m for m in rec.blocks("/events") if m.kind == "outside_validity"]
