@@ -21,7 +21,11 @@ def run() -> int:
     A command ended by a signal has removed its unfinished outputs and printed its line; it
     leaves with status 130 at once (streams flushed), because the interpreter's own exit can
     turn a KeyboardInterrupt it saw pass by into death by SIGINT (status -2), which was seen
-    on a loaded machine.
+    on a loaded machine. Otherwise the heap is frozen (``gc.freeze``) before the interpreter
+    exits: its shutdown would run full collections over every object numba and the command
+    made (0.3-0.5 s after ``process`` of a 48 s recording), to free memory the operating
+    system takes back anyway. ``atexit`` still runs; objects that are garbage only as a cycle
+    are left to the operating system (crankpress closes its files itself).
     """
     status = main()
     if status == INTERRUPTED_STATUS:
@@ -34,6 +38,9 @@ def run() -> int:
             except (OSError, ValueError):
                 pass
         os._exit(status)
+    import gc
+
+    gc.freeze()
     return status
 
 
