@@ -12,6 +12,7 @@ the processing in the calling thread (:mod:`crankpress.background`); the bytes w
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -544,10 +545,19 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     src, dst = Path(src), Path(dst)
     inputs = tuple(Path(p) for p in (src, encoder, tooth_calibration, engine) if p is not None)
     check_output(dst, inputs=inputs, overwrite=overwrite, what=OutputKind.RECORDING)
-    if plan is None:
-        plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
-                               engine_override=engine_override, progress=progress,
-                               only_its_calibration=only_its_calibration, say=say, warn=warn)
+    with contextlib.ExitStack() as stack:
+        digest = None
+        if source_sha256 is None and overlap:  # hashed in a thread while the plan is made (numba's start-up)
+            from ..background import Beside
+            from .derived import sha256_of
+
+            digest = stack.enter_context(Beside(sha256_of, src, name="crankpress-sha256"))
+        if plan is None:
+            plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
+                                   engine_override=engine_override, progress=progress,
+                                   only_its_calibration=only_its_calibration, say=say, warn=warn)
+        if digest is not None:
+            source_sha256 = digest.result()
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
