@@ -4,7 +4,7 @@ numba compiles a kernel the first time it is called with given argument types an
 machine code in its on-disk cache (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
 every kernel of crankpress is ``cache=True``. ``warm`` runs the commands themselves on a small
 simulated test bed in a temporary folder (a coast-down, a fired and a motored test point, a
-tooth wheel, tooth times over CAN, the polytropic and two-point pegging, a one-cylinder engine,
+60-2 and a 36-2-1 tooth wheel, tooth times over CAN, the polytropic and two-point pegging, a one-cylinder engine,
 a model of a few epochs), so that exactly the kernels and argument types a real run uses are
 compiled; ``make`` runs it after installing and after an update of a kernel's module. The same
 runs leave the filter designs of ``process`` and ``tdc`` in the design cache
@@ -73,6 +73,10 @@ def warm_steps(folder: Path) -> list[tuple[str, list[str]]]:
         ("tdc --fired", ["tdc", f"{d}/fired.mcap", "--encoder", f"{d}/encoder.json", "--fired"]),
         ("record a tooth wheel", ["record", "--source", "sim-teeth", "--cycles", "20", "-o", f"{d}/teeth.mcap"]),
         ("process a tooth wheel", ["process", f"{d}/teeth.mcap", "-o", f"{d}/teeth_p.mcap"]),
+        # the other common crank-wheel family (36-1, 36-2, 36-2-1, 36-2-2-2 share a 10 deg pitch, so its filter designs)
+        ("record a 36-2-1 wheel", ["record", "--source", "sim-teeth", "--crank-wheel", "36-2-1", "--cycles", "12",
+                                   "-o", f"{d}/teeth36.mcap"]),
+        ("process a 36-2-1 wheel", ["process", f"{d}/teeth36.mcap", "-o", f"{d}/teeth36_p.mcap"]),
         ("record tooth times over CAN", ["record", "--source", "sim-teeth", "--can", "--cycles", "12",
                                          "-o", f"{d}/teeth_can.mcap"]),
         ("process tooth times over CAN", ["process", f"{d}/teeth_can.mcap", "-o", f"{d}/teeth_can_p.mcap"]),

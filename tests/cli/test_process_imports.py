@@ -69,3 +69,30 @@ def test_process_with_its_designs_cached_imports_no_scipy_module(recordings, tmp
     assert "crankpress.process.pipeline" in second  # the chain ran
     assert scipy_design_modules(second) == []
     assert (tmp_path / "first.mcap").read_bytes() == (tmp_path / "second.mcap").read_bytes()
+
+
+@pytest.mark.slow
+def test_warm_leaves_the_designs_of_a_36_tooth_wheel(tmp_path):
+    """``warm``'s 36-2-1 steps fill the cache with the designs every wheel of 36 pitch positions uses:
+    a 36-1 wheel (its own gap pattern, another speed) is then processed without scipy's designs."""
+    from crankpress.cli import main
+    from crankpress.cli.warm import warm_steps
+
+    cache = tmp_path / "cache"
+    steps = dict(warm_steps(tmp_path))
+    env_before = os.environ.get("CRANKPRESS_CACHE_DIR")
+    os.environ["CRANKPRESS_CACHE_DIR"] = str(cache)
+    try:
+        for label in ("record a 36-2-1 wheel", "process a 36-2-1 wheel"):
+            assert main([*steps[label], "-q"]) == 0
+    finally:
+        if env_before is None:
+            del os.environ["CRANKPRESS_CACHE_DIR"]
+        else:
+            os.environ["CRANKPRESS_CACHE_DIR"] = env_before
+    assert main(["record", "--source", "sim-teeth", "--crank-wheel", "36-1", "--rpm", "1700", "--cycles", "8",
+                 "-o", str(tmp_path / "w36_1.mcap"), "-q"]) == 0
+    modules = process_modules(["process", str(tmp_path / "w36_1.mcap"), "-o", str(tmp_path / "out.mcap"), "-q"],
+                              cache)
+    assert "crankpress.process.pipeline" in modules  # the chain ran
+    assert scipy_design_modules(modules) == []
