@@ -7,6 +7,9 @@ each in a fresh interpreter (median of ``--repeat``):
 * **kernels**: ``crankpress process`` with numba's cache loads timed: ``import numba``, the first
   cached kernel (numba's one-time initialisation of its typing and target contexts), every
   further kernel (wall and CPU), the whole run; and the scipy modules the run imported.
+* **exit**: how long the interpreter takes to shut down after the command returned, as
+  ``crankpress`` runs it (the heap frozen, :func:`crankpress.__main__.run`) and without the
+  freeze, alternated in the same run: the process's wall time less the time its command took.
 * **thread**: numba's start-up (import, first kernel) and reading + decoding the file, one after
   the other and in two threads: the same wall time in both means the two do not overlap (both
   Python work under the GIL).
@@ -23,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 #: Instrumented ``crankpress process`` (argv after the script): times numba's cache loads.
@@ -70,6 +74,30 @@ else:
     th = threading.Thread(target=numba_start); th.start(); read(); th.join()
 print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}))
 """
+
+
+#: ``crankpress`` (argv: mode, then the command line) ended by ``run`` (the heap frozen before the
+#: interpreter exits) or by ``main`` alone; writes when the command returned, on the monotonic clock.
+EXIT = r"""
+import sys, time
+mode, stamp = sys.argv[1], sys.argv[2]
+sys.argv = ["crankpress", *sys.argv[3:]]
+from crankpress.__main__ import run
+from crankpress.cli import main
+status = run() if mode == "frozen" else main()
+open(stamp, "w").write(repr(time.monotonic()))
+raise SystemExit(status)
+"""
+
+
+def exit_time_s(mode: str, argv: list[str], stamp: Path) -> float:
+    """Seconds from the command's return to the end of the process (``mode`` of :data:`EXIT`)."""
+    done = subprocess.run([sys.executable, "-c", EXIT, mode, str(stamp), *argv], capture_output=True, text=True,
+                          env=environment())
+    end = time.monotonic()
+    if done.returncode != 0:
+        raise SystemExit(f"bench_startup: exit {mode} failed: {done.stderr.strip()[-600:]}")
+    return end - float(stamp.read_text())
 
 
 def environment() -> dict[str, str]:
@@ -120,6 +148,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    {kernel[0]:34s} {med(r[i][1] for r in rest) * 1e3:6.1f} ms"
                   f"{'' if all(r[i][3] for r in rest) else '  (compiled: not in the cache)'}")
         print(f"  scipy modules imported    {', '.join(runs[0]['scipy']) or 'none'}")
+        exits = [(exit_time_s("frozen", process, d / "stamp"), exit_time_s("plain", process, d / "stamp"))
+                 for _ in range(args.repeat)]
+        frozen, plain = med(e[0] for e in exits), med(e[1] for e in exits)
+        print(f"exit after the command (median of {args.repeat} pairs, alternated):")
+        print(f"  heap frozen (crankpress)  {frozen:.3f} s")
+        print(f"  without the freeze        {plain:.3f} s ({plain / frozen:.1f}x)")
         pairs = [(child(THREAD, ["sequential", str(d / "run.mcap")]), child(THREAD, ["threads", str(d / "run.mcap")]))
                  for _ in range(args.repeat)]
         print("numba start-up and reading the file:")
