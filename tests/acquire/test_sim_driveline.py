@@ -1,7 +1,6 @@
 """The simulator's driveline: dual-mass-flywheel coupling (free play, two-stage spring, friction)."""
 
 import dataclasses
-import hashlib
 import math
 
 import numpy as np
@@ -77,29 +76,81 @@ def test_static_twist_is_the_closed_form_of_the_spring(load_nm):
     assert (abs(got) > b) == (t > k1 * (b - a))  # 20 and 45 N m sit on the stop, 14 N m below it
 
 
-def _digest(tb):
-    h = hashlib.sha256()
+#: Per block field (count, sum, sum of squares) of the three recordings of the test below, taken when the
+#: driveline and measurement options were added (where those equalled the simulator before them bit for
+#: bit); the last bits of the simulator's floats depend on the CPU's libm, so they are compared to 1e-9.
+REFERENCE = {
+    'default': {
+        'AnalogBlock.codes': (191952, 47394151.0, 89719129469.0),
+        'CounterBlock.ticks': (2889, 11266700695322.0, 4.39389305757428e+22),
+        'TruthEncoder.mark_deg': (360, 64620.0, 15486689.7627992),
+        'TruthKinematics.alpha_rad_s2': (2881, -21.2075529253198, 783289088.584039),
+        'TruthKinematics.omega_rad_s': (2881, 302036.30581095, 31692100.3287937),
+        'TruthKinematics.t_s': (2881, 691.236441748532, 221.173616629845),
+        'TruthPressure.pressure_bar': (8643, 17232.2132715583, 119098.387337689),
+    },
+    'four': {
+        'AnalogBlock.codes': (62628, 25927135.0, 79630045185.0),
+        'CounterBlock.ticks': (2889, 3325800397235.0, 3.82870972784187e+21),
+        'TruthEncoder.mark_deg': (360, 64620.0, 15486689.7627992),
+        'TruthKinematics.alpha_rad_s2': (2881, -727.342877867219, 236838177.816209),
+        'TruthKinematics.omega_rad_s': (2881, 693715.044640943, 167039878.143356),
+        'TruthKinematics.t_s': (2881, 300.703166452571, 41.8547931228665),
+        'TruthPressure.pressure_bar': (11524, 30687.804538846, 292036.044601726),
+    },
+    'motored': {
+        'AnalogBlock.codes': (96000, 59874097.0, 285210523741.0),
+        'CounterBlock.ticks': (2167, 8730360811453.0, 3.51727477116564e+22),
+        'TruthEncoder.mark_deg': (360, 64620.0, 15486689.7627992),
+        'TruthKinematics.alpha_rad_s2': (2161, 65.869349176457, 555620215.048448),
+        'TruthKinematics.omega_rad_s': (2161, 339495.811178, 53343059.659383),
+        'TruthKinematics.t_s': (2161, 259.3108383029, 41.4972054944923),
+        'TruthPressure.pressure_bar': (6483, 18173.4765949249, 172855.229803603),
+    },
+}
+
+
+def _field_statistics(tb):
+    """(count, sum, sum of squares) of every numeric array field of every block type, summed over blocks."""
+    out = {}
     for b in tb.blocks():
         for f in dataclasses.fields(b):
             v = getattr(b, f.name)
-            h.update(v.tobytes() if isinstance(v, np.ndarray) else repr(v).encode())
-    return h.hexdigest()
+            if isinstance(v, np.ndarray) and v.dtype.kind in "iuf":
+                a = v.astype(np.float64).ravel()
+                n, s, q = out.get(f"{type(b).__name__}.{f.name}", (0, 0.0, 0.0))
+                out[f"{type(b).__name__}.{f.name}"] = (n + a.size, s + float(a.sum()), q + float((a * a).sum()))
+    return out
 
 
-def test_driveline_off_gives_todays_recordings_bit_for_bit():
+def _assert_matches(got, ref):
+    assert sorted(got) == sorted(ref)
+    for key, (n, s, q) in ref.items():
+        gn, gs, gq = got[key]
+        integer = key in ("AnalogBlock.codes", "CounterBlock.ticks")  # rounded from floats: a code may flip
+        assert gn == n, key
+        assert abs(gs - s) <= (1e-3 * n if integer else 0.0) + 1e-9 * np.sqrt(n * q), (key, gs, s)
+        assert gq == pytest.approx(q, rel=1e-6 if integer else 1e-9), key
+
+
+def test_driveline_off_gives_todays_recordings():
     """With every new driveline and measurement option at 0, the blocks are those of the simulator
-    before they existed (digests taken from it), on three engines."""
+    before they existed (:data:`REFERENCE`), on three engines."""
     off = {"lash_deg": 0.0, "stop_twist_deg": 0.0, "hysteresis_nm": 0.0}
     base = SimConfig().replace(coupling=off)
-    assert _digest(SimTestBed(base, speed_rpm=1000, load_nm=10, cycles=4, seed=4)) == (
-        "6fddd94c4729f725dfb35bc9e1c7820ab4f051dbdaffd3b5d362baa0907eeb55")
+    _assert_matches(_field_statistics(SimTestBed(base, speed_rpm=1000, load_nm=10, cycles=4, seed=4)),
+                    REFERENCE["default"])
     four = base.replace(engine={"n_cylinders": 4, "firing_tdc_deg": (0.0, 180.0, 540.0, 360.0)},
                         adc={"channels": ("p_cyl1", "p_cyl4", "p_man")}, counters={"jitter_ns": 20.0},
                         coupling={"mode_hz": 30.0})
-    assert _digest(SimTestBed(four, speed_rpm=2300, load_nm=25, cycles=4, seed=9)) == (
-        "69bb550fd06efa18f9add8c7bca4f87d409b6bc42e3fe9f9d793e0f9c0128ebd")
-    assert _digest(SimTestBed(base, speed_rpm=1500, cycles=3, seed=2, mode="motored")) == (
-        "721beda25b6a4779616e757150478e5f46423975bdbee7027e2dc808b62a2ba0")
+    _assert_matches(_field_statistics(SimTestBed(four, speed_rpm=2300, load_nm=25, cycles=4, seed=9)),
+                    REFERENCE["four"])
+    _assert_matches(_field_statistics(SimTestBed(base, speed_rpm=1500, cycles=3, seed=2, mode="motored")),
+                    REFERENCE["motored"])
+    changed = base.replace(combustion={"soc_mean_deg": -19.999})  # a change of 0.001 deg the comparison must see
+    with pytest.raises(AssertionError):
+        _assert_matches(_field_statistics(SimTestBed(changed, speed_rpm=1000, load_nm=10, cycles=4, seed=4)),
+                        REFERENCE["default"])
 
 
 def _run(cfg, rpm, load, cycles=40, seed=1):

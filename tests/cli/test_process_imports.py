@@ -80,16 +80,9 @@ def test_warm_leaves_the_designs_of_a_36_tooth_wheel(tmp_path):
 
     cache = tmp_path / "cache"
     steps = dict(warm_steps(tmp_path))
-    env_before = os.environ.get("CRANKPRESS_CACHE_DIR")
-    os.environ["CRANKPRESS_CACHE_DIR"] = str(cache)
-    try:
-        for label in ("record a 36-2-1 wheel", "process a 36-2-1 wheel"):
-            assert main([*steps[label], "-q"]) == 0
-    finally:
-        if env_before is None:
-            del os.environ["CRANKPRESS_CACHE_DIR"]
-        else:
-            os.environ["CRANKPRESS_CACHE_DIR"] = env_before
+    assert main([*steps["record a 36-2-1 wheel"], "-q"]) == 0
+    process_modules([*steps["process a 36-2-1 wheel"], "-q"], cache)  # a fresh interpreter: no design in memory
+    assert len(list((cache / "designs").iterdir())) >= 2
     assert main(["record", "--source", "sim-teeth", "--crank-wheel", "36-1", "--rpm", "1700", "--cycles", "8",
                  "-o", str(tmp_path / "w36_1.mcap"), "-q"]) == 0
     modules = process_modules(["process", str(tmp_path / "w36_1.mcap"), "-o", str(tmp_path / "out.mcap"), "-q"],

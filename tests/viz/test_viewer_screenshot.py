@@ -227,6 +227,11 @@ def headless_viewer(home: Path):
                 said = (home / "viewer.log").read_text(errors="replace")[-300:]
                 pytest.skip(f"the headless viewer did not start: {said}")
             time.sleep(0.2)
+        time.sleep(1.0)  # without a render context (no GPU, no Xvfb) it panics at its first frame, after listening
+        if proc.poll() is not None:
+            said = (home / "viewer.log").read_text(errors="replace")
+            reason = "Failed to get render context" if "render context" in said else said[-300:]
+            pytest.skip(f"the headless viewer exited after it started: {reason}")
         yield f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
         stop_group(proc)
