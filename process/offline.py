@@ -547,7 +547,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     check_output(dst, inputs=inputs, overwrite=overwrite, what=OutputKind.RECORDING)
     with contextlib.ExitStack() as stack:
         digest = None
-        if source_sha256 is None and overlap:  # hashed in a thread while the plan is made (numba's start-up)
+        if source_sha256 is None and overlap:  # hashed in a thread while the plan is made
             from ..background import Beside
             from .derived import sha256_of
 
