@@ -1,6 +1,5 @@
 """A second thread beside the processing: items produced ahead of it, or consumed behind it.
 
-:class:`Beside` runs one call (the source file's SHA-256) in a thread while the caller goes on;
 :func:`ahead` runs an iterator (reading, decompressing and decoding a file) in a thread that
 stays at most ``depth`` items ahead of the consumer; :class:`Behind` hands items (derived blocks
 to serialise, compress and write) to a thread that stays at most ``depth`` items behind the
@@ -189,43 +188,3 @@ class Behind(Generic[T]):
         else:
             self.cancel()
 
-
-class Beside(Generic[T]):
-    """``call(*args)`` in a thread, started at once; :meth:`result` waits for its value.
-
-    For work that releases the GIL (hashing a file: ``hashlib`` and reading let go of it) beside
-    work that holds it. Use as a context manager: the exit waits for the thread, so none outlives
-    the block (its value, or exception, is then dropped unless :meth:`result` was asked).
-    """
-
-    def __init__(self, call: Callable[..., T], *args: object, name: str = "crankpress-beside") -> None:
-        self._value: T | None = None
-        self._failure: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(call, args), name=name, daemon=True)
-        self._thread.start()
-
-    def _run(self, call: Callable[..., T], args: tuple) -> None:
-        try:
-            self._value = call(*args)
-        except BaseException as exc:  # raised in the caller by result()
-            self._failure = exc
-
-    def result(self) -> T:
-        """The call's value (waiting for it).
-
-        Raises
-        ------
-        BaseException
-            What the call raised, the same exception object.
-        """
-        self._thread.join()
-        if self._failure is not None:
-            raise self._failure
-        return self._value  # type: ignore[return-value]  # set when no failure
-
-    def __enter__(self) -> Beside[T]:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self._thread.join()

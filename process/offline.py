@@ -548,10 +548,11 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     with contextlib.ExitStack() as stack:
         digest = None
         if source_sha256 is None and overlap:  # hashed in a thread while the plan is made
-            from ..background import Beside
+            from concurrent.futures import ThreadPoolExecutor
+
             from .derived import sha256_of
 
-            digest = stack.enter_context(Beside(sha256_of, src, name="crankpress-sha256"))
+            digest = stack.enter_context(ThreadPoolExecutor(1, "crankpress-sha256")).submit(sha256_of, src)
         if plan is None:
             plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
                                    engine_override=engine_override, progress=progress,

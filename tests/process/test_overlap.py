@@ -19,7 +19,7 @@ from helpers.own_data_files import angle_csv, doc_files
 
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
-from crankpress.background import Behind, Beside, ahead
+from crankpress.background import Behind, ahead
 from crankpress.cli import main
 from crankpress.process.offline import process_recording
 from crankpress.recording.reader import IncompleteRecordingError, RecordingError, open_recording
@@ -236,28 +236,6 @@ def test_behind_cancel_drops_the_waiting_items():
     threading.Timer(0.2, gate.set).start()  # item 0 finishes after cancel has told the thread to stop
     w.cancel()
     assert done == [0] and crankpress_threads() == []
-
-
-def test_beside_gives_the_calls_value_or_its_exception_and_leaves_no_thread():
-    gate = threading.Event()
-    with Beside(lambda x: gate.wait(5) and x * 2, 21, name="crankpress-test") as job:
-        assert crankpress_threads() == ["crankpress-test"]  # running while the caller goes on
-        gate.set()
-        assert job.result() == 42
-    assert crankpress_threads() == []
-    failure = KeyError("the file")
-
-    def fail():
-        raise failure
-
-    with Beside(fail) as job:
-        with pytest.raises(KeyError) as got:
-            job.result()
-    assert got.value is failure
-    with pytest.raises(RuntimeError, match="downstream"):
-        with Beside(time.sleep, 0.2, name="crankpress-test"):
-            raise RuntimeError("downstream")
-    assert crankpress_threads() == []  # the exit waited for the thread
 
 
 def test_process_file_hashes_the_source_beside_the_plan(raw, tmp_path):
