@@ -187,4 +187,3 @@ class Behind(Generic[T]):
             self.close()
         else:
             self.cancel()
-

@@ -12,7 +12,6 @@ the processing in the calling thread (:mod:`crankpress.background`); the bytes w
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -545,20 +544,10 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     src, dst = Path(src), Path(dst)
     inputs = tuple(Path(p) for p in (src, encoder, tooth_calibration, engine) if p is not None)
     check_output(dst, inputs=inputs, overwrite=overwrite, what=OutputKind.RECORDING)
-    with contextlib.ExitStack() as stack:
-        digest = None
-        if source_sha256 is None and overlap:  # hashed in a thread while the plan is made
-            from concurrent.futures import ThreadPoolExecutor
-
-            from .derived import sha256_of
-
-            digest = stack.enter_context(ThreadPoolExecutor(1, "crankpress-sha256")).submit(sha256_of, src)
-        if plan is None:
-            plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
-                                   engine_override=engine_override, progress=progress,
-                                   only_its_calibration=only_its_calibration, say=say, warn=warn)
-        if digest is not None:
-            source_sha256 = digest.result()
+    if plan is None:
+        plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
+                               engine_override=engine_override, progress=progress,
+                               only_its_calibration=only_its_calibration, say=say, warn=warn)
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,

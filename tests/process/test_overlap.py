@@ -238,19 +238,6 @@ def test_behind_cancel_drops_the_waiting_items():
     assert done == [0] and crankpress_threads() == []
 
 
-def test_process_file_hashes_the_source_beside_the_plan(raw, tmp_path):
-    import hashlib
-
-    from crankpress.process.offline import process_file
-
-    process_file(raw["wheel"], tmp_path / "two.mcap")
-    process_file(raw["wheel"], tmp_path / "one.mcap", overlap=False)
-    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "two.mcap").read_bytes()
-    sha = hashlib.sha256(raw["wheel"].read_bytes()).hexdigest()
-    assert open_recording(tmp_path / "two.mcap").metadata["provenance"]["source_sha256"] == sha
-    assert crankpress_threads() == []
-
-
 def test_read_ahead_holds_a_bounded_number_of_runs(raw, monkeypatch):
     from crankpress.process import offline
     from crankpress.process.offline import READ_AHEAD_RUNS, raw_runs
