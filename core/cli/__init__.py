@@ -239,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         status = _run(argv)
     except KeyboardInterrupt as exc:
-        print(interrupted_line(signal_name_of(exc)), file=sys.stderr)
+        _print_interrupted(signal_name_of(exc))
     except Exception as exc:  # before the command ran (an import, the parser): still one line
         print(f"error: internal error in crankpress: {error_line(exc)}; please report it", file=sys.stderr)
         status = INTERNAL_ERROR_STATUS
@@ -250,6 +250,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             command_signals("restore", previous)
     return status
+
+
+def _print_interrupted(signal_name: str | None) -> None:
+    """The ``interrupted`` line on stderr, after a note for each output the command had already
+    written whole (kept: a signal removes only unfinished outputs)."""
+    output = sys.modules.get("crankpress.recording.output")  # not loaded: no command scope ran
+    for path in output.take_committed_outputs() if output is not None else ():
+        if path.exists():  # (a command may remove its output again, e.g. one without a usable cycle)
+                print(f"note: {path} was written whole before the signal; kept", file=sys.stderr)
+    print(interrupted_line(signal_name), file=sys.stderr)
 
 
 def _run(argv: Sequence[str] | None) -> int:
@@ -289,7 +299,7 @@ def _run(argv: Sequence[str] | None) -> int:
         from .signals import interrupting_signal
 
         if (name := interrupting_signal()) is not None:  # the signal, turned into another exception
-            print(interrupted_line(name), file=sys.stderr)
+            _print_interrupted(name)
             return INTERRUPTED_STATUS
         if args.debug:
             traceback.print_exc()

@@ -154,6 +154,10 @@ _INPUTS: list[Path] = []
 _OUTPUTS: list[tuple[Path, str]] = []
 #: How many :func:`reading` scopes are open (0: a library call, no input set is kept).
 _SCOPES = 0
+#: The outputs the running command has put in place, whole (:meth:`AtomicOutput.commit`).
+_COMMITTED: list[Path] = []
+#: Those of the last command whose :func:`reading` scope ended (:func:`committed_outputs`).
+_LAST_COMMITTED: list[Path] = []
 
 
 @contextlib.contextmanager
@@ -161,16 +165,18 @@ def reading(paths: Iterable[str | Path | None] = ()) -> Iterator[None]:
     """The scope of one command: its input set is ``paths`` (more may be declared inside),
     and is emptied again on exit, with the announced outputs."""
     global _SCOPES
-    saved = list(_INPUTS), list(_OUTPUTS)
+    saved = list(_INPUTS), list(_OUTPUTS), list(_COMMITTED)
     _INPUTS[:] = []
     _OUTPUTS[:] = []
+    _COMMITTED[:] = []
     _SCOPES += 1
     declare_input(*paths)
     try:
         yield
     finally:
         _SCOPES -= 1
-        _INPUTS[:], _OUTPUTS[:] = saved
+        _LAST_COMMITTED[:] = _COMMITTED
+        _INPUTS[:], _OUTPUTS[:], _COMMITTED[:] = saved
 
 
 def declare_input(*paths: str | Path | None) -> None:
@@ -186,6 +192,15 @@ def declare_input(*paths: str | Path | None) -> None:
 def command_inputs() -> tuple[Path, ...]:
     """The running command's input set (empty outside :func:`reading`)."""
     return tuple(_INPUTS)
+
+
+def take_committed_outputs() -> tuple[Path, ...]:
+    """The outputs the last command (its :func:`reading` scope) put in place whole, once (then
+    forgotten): a signal that came after them leaves them, complete, while the unfinished ones
+    are removed."""
+    taken = tuple(_LAST_COMMITTED)
+    _LAST_COMMITTED.clear()
+    return taken
 
 
 def declare_output(path: str | Path, what: str) -> None:
@@ -362,6 +377,8 @@ class AtomicOutput:
             self.abort(keep=False)
             raise
         self.done = True
+        if _SCOPES:
+            _COMMITTED.append(self.path)
         _fsync_dir(self.path.parent)
         return self.path
 

@@ -15,6 +15,7 @@ from helpers.machine import load_factor
 import crankpress
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.recording.reader import open_recording
 
 #: The repository: a traceback through none of its files came before crankpress's first line ran.
 REPO = Path(crankpress.__file__).resolve().parents[1]
@@ -74,7 +75,10 @@ def test_signal_at_any_early_moment_ends_in_one_line(recording, tmp_path, sig):
         if status == 130:
             want = "interrupted" if sig == signal.SIGINT else "interrupted by SIGTERM"
             assert stderr.strip().splitlines()[-1] == want, (delay_s, stderr)
-            assert not out.exists() and not list(tmp_path.glob(f"p{i}.mcap*")), (delay_s, stderr)
+            assert not [p for p in tmp_path.glob(f"p{i}.mcap*") if p != out], (delay_s, stderr)  # nothing unfinished
+            if out.exists():  # the signal came after the output was put in place whole
+                assert f"note: {out} was written whole before the signal; kept" in stderr, (delay_s, stderr)
+                open_recording(out)  # a whole recording: an unfinished one raises IncompleteRecordingError
         seen.add(status)
     assert 130 in seen  # the delays reach into the command, not only after it
 
@@ -180,3 +184,26 @@ def test_after_a_signal_the_half_made_objects_it_leaves_are_not_printed(capsys):
         sys.unraisablehook = hook
     assert "_as_parameter_" in before
     assert after == ""
+
+
+def test_a_signal_after_the_output_is_written_keeps_it_and_says_so(recording, tmp_path, monkeypatch, capsys):
+    """Ctrl-C while ``process`` prints its summary, its output already in place: status 130, the
+    output kept whole (the same bytes as an uninterrupted run) and named above the line."""
+    from crankpress.cli import main
+    from crankpress.process import offline
+
+    assert main(["process", str(recording), "-o", str(tmp_path / "whole.mcap"), "-q"]) == 0
+
+    def interrupted(summary):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(offline, "format_summary", interrupted)
+    capsys.readouterr()
+    out = tmp_path / "p.mcap"
+    assert main(["process", str(recording), "-o", str(out), "-q"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"note: {out} was written whole before the signal; kept", "interrupted"]
+    assert out.read_bytes() == (tmp_path / "whole.mcap").read_bytes()
+    monkeypatch.setattr(offline, "plan_processing", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+    assert main(["process", str(recording), "-o", str(tmp_path / "q.mcap"), "-q"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["interrupted"]  # nothing written, nothing named
