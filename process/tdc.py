@@ -1,7 +1,7 @@
 """The index-to-TDC angle (``tdc_offset_deg``) from motored cycles (``crankpress tdc``).
 
-The recording is processed on a fine crank-angle grid in the index frame (the 1 ppr
-index edge taken as the firing TDC of cylinder 1: ``tdc_offset_deg = 0``). Each
+The recording is processed on a fine crank-angle grid with the expected offset (an engine
+file's; else 0, the index frame: the 1 ppr index edge taken as the firing TDC of cylinder 1). Each
 cylinder's trace around each of its firing TDCs, as an expected offset (an engine
 file's) places them, is then analysed on its own (a *cylinder-cycle*):
 
@@ -245,6 +245,8 @@ def analyse_cylinder_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.nd
     x, p = x_deg[win], p_bar[win]
     if np.min(p) <= 0.0:
         return "pegging failed (pressure <= 0 bar near TDC)"
+    if not p_ref_bar > 0.0:  # the fit's temperature scale: T_REF_K at this pressure
+        return f"pegging failed (pressure {p_ref_bar:.3g} bar at the intake BDC before, not above 0)"
     i_pk = int(np.argmax(p))
     if abs(x[i_pk]) > 10.0:
         return f"not a motored compression (peak pressure {x[i_pk]:+.1f} deg from the nominal TDC)"
@@ -693,10 +695,10 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     calibration : EncoderCalibration or ToothCalibration, optional
     expected_offset_deg : float
         Roughly where the offset is (an engine file's ``tdc_offset_deg``, or
-        :attr:`FiredTdcResult.motored_offset_deg`): the analysis windows are centred on it. The
-        recording itself is always processed in the index frame (on a tooth wheel the wheel
-        frame, 0 = tooth 0; ``PipelineConfig.tdc_offset_deg = 0``, whatever its metadata say), so
-        the answer does not depend on how (or whether) the pipeline applies an offset.
+        :attr:`FiredTdcResult.motored_offset_deg`): the recording is processed with it
+        (``PipelineConfig.tdc_offset_deg``, whatever its metadata say), so that the pegging
+        finds its BDCs near where they are, and the analysis windows are centred on the TDCs
+        it places. 0 is the index frame (on a tooth wheel the wheel frame, 0 = tooth 0).
     step_deg : float
         Fine grid step, deg (it must divide 180).
     engine : EngineDescription, optional
@@ -712,13 +714,14 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
         No usable cylinder-cycle (the reasons are in the message).
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg, progress=progress)
+                                                        step_deg=step_deg, progress=progress,
+                                                        frame_offset_deg=expected_offset_deg)
     tp = info.test_point
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
                        f"excluded{': ' + skipped[0] if skipped else ''})")
     # columns: the indicated cylinders in order (a pipeline with partial indication names them)
-    res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=0.0,
+    res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=expected_offset_deg,
                             expected_offset_deg=expected_offset_deg, cylinders=getattr(config, "cylinders", None))
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if skipped:
@@ -935,9 +938,11 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
 
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
-                          engine: EngineDescription | None, step_deg: float, progress: bool = False) -> tuple:
-    """Process ``path`` in the index frame (offset 0): (config, info, continuous pressure or None,
-    excluded-revolution details); ``progress``: with a progress bar."""
+                          engine: EngineDescription | None, step_deg: float, progress: bool = False,
+                          frame_offset_deg: float = 0.0) -> tuple:
+    """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
+    (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
+    a progress bar."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
@@ -953,7 +958,7 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     except ValueError as e:
         raise TdcError(str(e)) from None
     config = PipelineConfig.for_recording(info, engine=engine, calibration=calibration, step_deg=step_deg,
-                                          tdc_offset_deg=0.0, cylinder_tdc_offset_deg=None)
+                                          tdc_offset_deg=frame_offset_deg, cylinder_tdc_offset_deg=None)
     pressure: list = []
     skipped: list[str] = []
     t0_ns, t1_ns = rec.time_range_ns()

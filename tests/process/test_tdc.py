@@ -1,6 +1,7 @@
 """Motored mode of the simulator and `crankpress tdc`: the index-to-TDC angle from motored cycles."""
 
 import math
+import re
 import subprocess
 import sys
 
@@ -227,3 +228,52 @@ def test_a_large_offset_is_found_around_the_expected_one():
     assert lost.thermodynamic.n == 0 and all("not a motored compression" in r for _, _, r in lost.rejected)
     res = tdc_from_pressure(geom, 0, 0.2, p, expected_offset_deg=25.0)  # e.g. an engine file's rough value
     assert res.thermodynamic.n >= 6 and abs(res.offset_deg - 23.7) < 0.1 and abs(res.symmetry.mean_deg - 23.7) < 0.1
+
+
+#: A four-cylinder engine (86 x 86 mm, firing order 1-3-4-2), the index or tooth 0 far from TDC.
+FOUR_CYL_FAR = {"engine": {"bore_m": 0.086, "stroke_m": 0.086, "conrod_m": 0.145, "n_cylinders": 4,
+                           "firing_tdc_deg": [0.0, 540.0, 180.0, 360.0]},
+                "adc": {"channels": ["p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4", "p_man"]}}
+FOUR_CYL_FAR_ENGINE = ("[engine]\nbore_mm = 86.0\nstroke_mm = 86.0\nconrod_mm = 145.0\ncompression_ratio = 10.0\n"
+                       "cylinders = 4\nfiring_order = [1, 3, 4, 2]\n")  # tdc_offset_deg not known
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source, offset_deg", [("sim", -137.0), ("sim-teeth", 100.0)])
+def test_tdc_finds_an_index_or_tooth_far_from_tdc_without_a_rough_value(tmp_path, source, offset_deg):
+    """An index 137 deg before TDC, a tooth 0 100 deg after it, nothing stated: before the fix the
+    cycle phase was sought 5..35 deg after the index (`cannot tell the firing TDC`), and on the
+    wheel the pegging of the index frame gave a negative intake pressure (an internal error)."""
+    cfg = SimConfig().replace(encoder={"index_angle_deg": offset_deg if source == "sim" else 0.0}, **FOUR_CYL_FAR)
+    (tmp_path / "bed.toml").write_text(cfg.to_toml())
+    (tmp_path / "engine.toml").write_text(FOUR_CYL_FAR_ENGINE)
+    wheel = ["--source", "sim-teeth", "--first-tooth-deg", str(offset_deg)] if source == "sim-teeth" else []
+    assert main(["record", *wheel, "--config", str(tmp_path / "bed.toml"), "--motored", "--rpm", "1200",
+                 "--cycles", "12", "--seed", "3", "--sample-rate", "25000", "-o", str(tmp_path / "m.mcap"),
+                 "-q"]) == 0
+    assert main(["tdc", str(tmp_path / "m.mcap"), "--engine", str(tmp_path / "engine.toml"), "-o",
+                 str(tmp_path / "found.toml"), "-q"]) == 0
+    found = tomllib.loads((tmp_path / "found.toml").read_text())["engine"]["tdc_offset_deg"]
+    assert abs(found - offset_deg) < 0.1, found
+
+
+@pytest.mark.slow
+def test_process_estimates_an_index_137_deg_before_tdc_from_fired_cycles(tmp_path, capsys):
+    """Fired, the offset not stated: the phase is told from the pressure whatever the index's place,
+    the offset estimated and the figures right (before the fix: `cannot tell the firing TDC`)."""
+    cfg = SimConfig().replace(encoder={"index_angle_deg": -137.0}, **FOUR_CYL_FAR)
+    record(SimTestBed(cfg, speed_rpm=1800.0, load_nm=30.0, cycles=12, seed=1), tmp_path / "f.mcap", progress=False)
+    (tmp_path / "engine.toml").write_text(FOUR_CYL_FAR_ENGINE)
+    assert main(["process", str(tmp_path / "f.mcap"), "--engine", str(tmp_path / "engine.toml"), "-o",
+                 str(tmp_path / "f_p.mcap"), "-q"]) == 0
+    said = " ".join(capsys.readouterr().out.split())  # the summary's lines wrapped to the terminal
+    estimated = re.search(r"TDC offset estimated from \d+ fired cylinder-cycles: tdc_offset_deg = (\S+) deg", said)
+    assert estimated is not None and abs(float(estimated.group(1)) + 137.0) < 0.3, said
+    truth = {(t.cylinder, round(t.time_s, 3)): t for t in open_recording(tmp_path / "f.mcap").blocks("/truth/cycles")}
+    got = [m for m in open_recording(tmp_path / "f_p.mcap").blocks("/derived/cycles") if not m.flags]
+    pairs = [(m, truth[(m.cylinder, round(m.time_s, 3))]) for m in got]
+    assert len(pairs) >= 36 and {m.cylinder for m, _ in pairs} == {1, 2, 3, 4}
+    for m, t in pairs:
+        assert m.firing_tdc_deg % 720.0 == t.firing_tdc_deg % 720.0
+        assert m.pmax_bar == pytest.approx(t.pmax_bar, rel=3e-3) and abs(m.theta_pmax_deg - t.theta_pmax_deg) < 0.3
+        assert m.imep_net_bar == pytest.approx(t.imep_net_bar, rel=0.01)
