@@ -54,6 +54,7 @@ from .import_map import (
     check_pressure_samples,
     check_rate,
     check_speed,
+    counters_metadata,
     glitch_us_of,
     load_map,
     sampled_cam_metadata,
@@ -62,7 +63,7 @@ from .import_map import (
     stated_wheel,
 )
 from .sources import Option, SourceError
-from .text_table import TextTable, mapping_chunk_bytes
+from .text_table import TEXT_SUFFIXES, TextTable, mapping_chunk_bytes
 
 if TYPE_CHECKING:
     from ..wheel import Wheel
@@ -85,7 +86,7 @@ class CsvSource(MappedFileSource):
     """A text or CSV export as a source of raw blocks (see the module docstring)."""
 
     name = "csv"
-    suffixes = (".csv", ".tsv", ".txt")
+    suffixes = TEXT_SUFFIXES
     description = "text/CSV export (scope, DAQ, logic analyser): columns mapped by --map"
     metadata_sections = ("csv", "sensors")
 
@@ -141,6 +142,7 @@ class CsvSource(MappedFileSource):
             head = self._head_time()
             self.t_first_s = float(head[0]) if head.size else 0.0
         self.duration_s = None
+        self._whole: dict[str, np.ndarray] | None = None  # the counter and sampled columns, once read
         self._sampled_notes: list[str] = []
         #: The edge lists, read, deglitched and decided (polarity, wheel) before any block.
         self.edge_lists = {name: _EdgeList(self, name, t, edge_tables.get(name, self.table))
@@ -246,7 +248,11 @@ class CsvSource(MappedFileSource):
                "decimal": self.table.decimal, "columns": self.table.columns,
                "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
                "time_column": self.time_column, "analog": chans, "mapping": self.map.text}
-        sensors: dict = {"counters": sampled_encoder_metadata(self.map), **sampled_cam_metadata(self.map)}
+        # where the counter trains lie (trigger_ticks, a period train's first_edge_ticks): processing
+        # places the edges by these, as the import placed them
+        counters = (counters_metadata(self.map, self._read_whole, origin=str(self.path)) if self.map.counters
+                    else sampled_encoder_metadata(self.map))
+        sensors: dict = {"counters": counters, **sampled_cam_metadata(self.map)}
         if self.edge_lists:
             csv["edges"] = {name: e.meta for name, e in self.edge_lists.items()}
         cams = [e for e in self.edge_lists.values() if e.kind == "cam"]
@@ -265,30 +271,37 @@ class CsvSource(MappedFileSource):
         yield from heapq.merge(*streams, key=lambda b: b.time_s)
 
     # -- counters and sampled signals: whole columns, through the shared builder --------
+    def _whole_columns(self) -> dict[str, np.ndarray]:
+        """The counter and sampled columns, read once (by :meth:`metadata` or the blocks)."""
+        if self._whole is None:
+            m = self.map
+            names = [t["column"] for t in (*m.counters.values(), *m.sampled.values())]
+            self._whole = self.table.read(names, allow_empty={t["column"] for t in m.counters.values()})
+        return self._whole
+
+    def _read_whole(self, where: str, table: dict) -> tuple[np.ndarray, dict, float | None]:
+        """The checked values of a mapped counter or sampled column (a ``ChannelReader``)."""
+        v = self._whole_columns()[table["column"]]
+        if where.startswith("counters."):
+            v = v[~np.isnan(v)]
+            bad = (v != np.floor(v)) | (v < 0) | (v >= 2.0**32)
+            if bad.any():
+                raise SourceError(f"{self.path}: {where}: column {table['column']!r} holds {v[bad][0]!r}; "
+                                  "counter ticks must be whole numbers 0 .. 2**32 - 1")
+            v = v.astype(np.uint32)
+        if v.size == 0:
+            raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty; map a column "
+                              "that holds samples")
+        return v, {}, self._fs
+
     def _whole_column_blocks(self) -> list:
         m = self.map
         if not (m.counters or m.sampled):
             return []
-        names = [t["column"] for t in (*m.counters.values(), *m.sampled.values())]
-        counters = {t["column"] for t in m.counters.values()}
-        cols = self.table.read(names, allow_empty=counters)
-
-        def read(where: str, table: dict) -> tuple[np.ndarray, dict, float | None]:
-            v = cols[table["column"]]
-            if where.startswith("counters."):
-                v = v[~np.isnan(v)]
-                bad = (v != np.floor(v)) | (v < 0) | (v >= 2.0**32)
-                if bad.any():
-                    raise SourceError(f"{self.path}: {where}: column {table['column']!r} holds {v[bad][0]!r}; "
-                                      "counter ticks must be whole numbers 0 .. 2**32 - 1")
-                v = v.astype(np.uint32)
-            if v.size == 0:
-                raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty; map a column "
-                                  "that holds samples")
-            return v, {}, self._fs
-
-        return build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), read, block_s=self.block_s,
-                            origin=str(self.path), notes=self._sampled_notes)
+        out = build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), self._read_whole,
+                           block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes)
+        self._whole = None  # the blocks hold what is needed now
+        return out
 
     # -- the streamed part: analogue samples of the imported file ------------------------
     def _main_stream(self) -> Iterator:

@@ -26,8 +26,10 @@ import numpy as np
 from ..number_format import NUMBER, parse_number
 from .sources import SourceError
 
-__all__ = ["TextTable", "DELIMITERS", "NUMBER", "parse_number", "mapping_chunk_bytes"]
+__all__ = ["TextTable", "TEXT_SUFFIXES", "DELIMITERS", "NUMBER", "parse_number", "mapping_chunk_bytes"]
 
+#: The suffixes of the text tables crankpress imports (``import x.csv --map ...``).
+TEXT_SUFFIXES = (".csv", ".tsv", ".txt")
 #: Delimiter name (as a mapping may give it) -> the character; ``None`` = runs of whitespace.
 DELIMITERS = {",": ",", "comma": ",", "\t": "\t", "tab": "\t", ";": ";", "semicolon": ";",
               "whitespace": None, " ": None}

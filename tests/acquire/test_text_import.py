@@ -412,3 +412,34 @@ def test_the_mappings_chunk_bytes_is_refused_outside_its_range(tmp_path, chunk_b
     with pytest.raises(SourceError, match=rf"mapping: csv\.chunk_bytes = {chunk_bytes!r}; it must be a whole number "
                                           r"of bytes from 4096 to 67108864"):
         list(CsvSource(path, m).blocks())
+
+
+def test_a_capture_starting_mid_cycle_is_placed_by_its_trigger_ticks(sim, tmp_path):
+    """Free-running counter columns of a capture whose ADC started 417 samples (188 deg) after the
+    first index edge: ``[counters] trigger_ticks`` places them, so the pressure lies where it did
+    in the original (before the fix the CSV import dropped it from the metadata, processing took the
+    first index edge as the trigger, and every cycle was flagged or 188 deg off)."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    skip = 417
+    rev, deg = _ticks(rec, "rev"), _ticks(rec, "deg")
+    trigger = (int(rev[0]) + skip * 80_000_000 // int(fs)) % 2**32  # the counter at the capture's sample 0
+    t = np.arange(v.shape[0] - skip) / fs
+    header = ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"]
+    path = _write(tmp_path / "late.csv", header, [t, *v[skip:].T, rev.astype(float), deg.astype(float)], ",")
+    offset_deg = rec.metadata["sensors"]["encoder"]["index_angle_deg"]
+    extra = (f'[csv]\ntime_column = "Time [s]"\n[counters]\ntrigger_ticks = {trigger}\n'
+             f"[engine]\ntdc_offset_deg = {offset_deg!r}\n")
+    (tmp_path / "m.toml").write_text(_mapping(chans, extra))
+    out = tmp_path / "late.mcap"
+    assert main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+    assert open_recording(out).metadata["sensors"]["counters"]["trigger_ticks"] == trigger
+    assert main(["process", str(out), "-o", str(tmp_path / "late_p.mcap"), "-q"]) == 0
+    ref = {(m.cylinder, round(m.time_s - skip / fs, 4)): m for m in open_recording(d / "run_p.mcap").blocks(
+        "/derived/cycles")}
+    got = open_recording(tmp_path / "late_p.mcap").blocks("/derived/cycles")
+    pairs = [(m, ref[(m.cylinder, round(m.time_s, 4))]) for m in got if not m.flags]
+    assert len(pairs) >= 12 and len(pairs) == len(got)
+    for m, r in pairs:
+        assert m.firing_tdc_deg % 720.0 == r.firing_tdc_deg % 720.0
+        assert m.pmax_bar == pytest.approx(r.pmax_bar, rel=2e-3) and abs(m.theta_pmax_deg - r.theta_pmax_deg) < 0.05
