@@ -49,7 +49,7 @@ from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
 from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
 from .mdf_import import MDF_SUFFIXES, MdfTable
 from .sources import Option, Source, SourceError
-from .text_table import TextTable
+from .text_table import TEXT_SUFFIXES, TextTable
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -268,6 +268,11 @@ class _Cycles:
     angle_deg: np.ndarray  # (rows,) of the first cycle
 
 
+#: The files an angle-domain export is read from: text tables (with an ``[angle]`` mapping),
+#: ``.xlsx`` workbooks, and MDF files with an angle master.
+ANGLE_SUFFIXES = (*TEXT_SUFFIXES, ".xlsx", *MDF_SUFFIXES)
+
+
 class AngleSource(Source):
     """An angle-domain export as a source of raw analogue blocks (see the module docstring)."""
 
@@ -287,10 +292,16 @@ class AngleSource(Source):
             raise SourceError(f"{self.path}: no such file")
         if self.path.stat().st_size == 0:
             raise SourceError(f"{self.path}: the file is empty; give the export with its data")
+        suffix = self.path.suffix.lower()
+        if suffix not in ANGLE_SUFFIXES:
+            raise SourceError(f"{self.path}: an angle-domain export (a mapping with an [angle] table) is read from "
+                              f"{', '.join(ANGLE_SUFFIXES)} files, not {suffix or 'a file without a suffix'}: "
+                              "export the pressure per crank angle as CSV or MDF4, or map a time-domain "
+                              "recording's channels without [angle] (docs/importing.md, \"Angle-domain exports\")")
         self.map = mapping if isinstance(mapping, AngleMap) else load_angle_map(mapping)
         m = self.map
         a = m.angle
-        if self.path.suffix.lower() in MDF_SUFFIXES:  # an MDF file's channels on an angle master
+        if suffix in MDF_SUFFIXES:  # an MDF file's channels on an angle master
             unit = a.get("unit", "deg")
             self.table: _Table | MdfTable = MdfTable(self.path, unit, CYCLE_DEG / ANGLE_UNITS[unit])
         else:

@@ -350,3 +350,20 @@ def test_bad_export_names_file_and_line(root, edit, needle):
     with pytest.raises(SourceError, match="bad.csv") as exc:
         AngleSource(path, root / "bad.toml")
     assert needle in str(exc.value)
+
+
+def test_an_angle_mapping_on_a_file_it_cannot_read_says_which_files_it_reads(tmp_path, capsys):
+    """A TDMS file with an [angle] mapping was read as text (`cannot be read as text: 'utf-8' codec
+    can't decode byte 0xff`); it is refused naming the file, its suffix and the readable ones."""
+    from nptdms import ChannelObject, TdmsWriter
+
+    path = tmp_path / "angle.tdms"
+    theta = np.arange(0.0, 720.0, 1.0)
+    with TdmsWriter(path) as w:
+        w.write_segment([ChannelObject("Angle", "CA [deg]", theta),
+                         ChannelObject("Angle", "P1 [bar]", 1.0 + np.exp(-(((theta - 360.0) / 30.0) ** 2)))])
+    (tmp_path / "angle.toml").write_text(_mapping(1, cycle_column=False, speed=1500))
+    assert main(["import", str(path), "--map", str(tmp_path / "angle.toml"), "-o", str(tmp_path / "a.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "angle.tdms" in err and "not .tdms" in err and ".csv" in err and ".mf4" in err and "utf-8" not in err
+    assert not (tmp_path / "a.mcap").exists()
