@@ -214,9 +214,10 @@ class TextTable:
         quoted = self.delimiter is not None and '"' in text
         widths = self._widths(text, n_lines, quoted)
         wrong = np.flatnonzero((widths != 0) & (widths != n_cols))
+        cut = not text.endswith("\n")  # the file's last line, without its line end (a block ends with one)
         if wrong.size:
             k = int(wrong[0])
-            raise self._width_error(first + k, int(widths[k]), text.split("\n")[k])
+            raise self._width_error(first + k, int(widths[k]), text.split("\n")[k], cut=cut and k == n_lines - 1)
         # one value per field: no blank line, no empty cell, no space inside a cell
         d = None if self.delimiter is None else re.escape(self.delimiter)
         single = not quoted and not (widths == 0).any() and (
@@ -236,7 +237,7 @@ class TextTable:
             return np.loadtxt(io.StringIO(text), delimiter=self.delimiter, usecols=cols, ndmin=2,
                               dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
-            return self._parse_slowly(text.split("\n")[:n_lines], cols, first, empty_ok)
+            return self._parse_slowly(text.split("\n")[:n_lines], cols, first, empty_ok, cut=cut)
 
     def _widths(self, text: str, n_lines: int, quoted: bool) -> np.ndarray:
         """Fields on each line of ``text`` (0 for a blank line): counted on its bytes by numpy, or
@@ -268,21 +269,32 @@ class TextTable:
         del ink
         return per_line(start)
 
-    def _width_error(self, line_no: int, n: int, line: str) -> SourceError:
+    def _width_error(self, line_no: int, n: int, line: str, *, cut: bool = False) -> SourceError:
         """A line of ``n`` fields where the header row (or ``csv.columns``) declares another number.
 
         A trailing delimiter on every data row is consistent width when the header has it too
         (its last column is then named ``""``); a row with one more, empty, field than the
         header is refused like any other, with the ``columns`` that would read such a file.
+        ``cut``: the line is the file's last and has no line end; with fewer fields than declared
+        the file was cut inside it (:meth:`_cut_error`).
         """
         n_fields = len(self.columns)
         declared = "the header row" if self.header_lines > self.skip_rows else "csv.columns"
+        if cut and n < n_fields:
+            return self._cut_error(line_no, f"it has {n} of the {n_fields} fields {declared} declares")
         hint = "; correct or delete that line"
         if n == n_fields + 1 and self.delimiter is not None and self._split(line)[-1] == "":
             hint = (f"; if every data row ends with a delimiter the header lacks, name the empty last field: "
                     f"[csv] columns = [..., \"\"] with skip_rows = {self.header_lines}")
         return SourceError(f"{self.path}: line {line_no} has {n} fields, but {declared} declares {n_fields} "
                            f"({', '.join(repr(c) for c in self.columns)}){hint}")
+
+    def _cut_error(self, line_no: int, what: str) -> SourceError:
+        """The file ends inside line ``line_no``, its last, which has no line end and is incomplete
+        (``what``): a copy or an export that stopped, not a line to correct."""
+        return SourceError(f"{self.path}: the file ends inside line {line_no}: {what} and no line end, so the "
+                           "file is truncated there (a copy or an export that stopped); import a complete copy, "
+                           "or delete that last line to import the rows before it")
 
     def _fast(self, text: str, n_values: int) -> np.ndarray | None:
         """All values of whole lines by numpy's C parser, or ``None`` if they are not ``n_values``
@@ -296,16 +308,18 @@ class TextTable:
                 return None
         return values if values.size == n_values else None
 
-    def _parse_slowly(self, lines: list, cols: list, first: int, empty_ok: set) -> np.ndarray:
-        """Line by line: blank lines skipped, allowed empty cells as NaN, the first bad cell named."""
+    def _parse_slowly(self, lines: list, cols: list, first: int, empty_ok: set, *, cut: bool = False) -> np.ndarray:
+        """Line by line: blank lines skipped, allowed empty cells as NaN, the first bad cell named
+        (``cut``: the last line has no line end, :meth:`_width_error`)."""
         rows = []
         n_fields = len(self.columns)
         for k, line in enumerate(lines):
             if not line.strip():
                 continue
+            last_cut = cut and k == len(lines) - 1
             fields = self._split(line)
             if len(fields) != n_fields:
-                raise self._width_error(first + k, len(fields), line)
+                raise self._width_error(first + k, len(fields), line, cut=last_cut)
             row = []
             for c in cols:
                 cell = fields[c]
@@ -315,6 +329,8 @@ class TextTable:
                 try:
                     row.append(parse_number(cell))
                 except ValueError:
+                    if last_cut and c == n_fields - 1:
+                        raise self._cut_error(first + k, f"its last field, {fields[c]!r}, is not a number") from None
                     raise SourceError(f"{self.path}: line {first + k}, column {self.columns[c]!r}: {fields[c]!r} "
                                       "is not a number; correct it, or see docs/importing.md for the number "
                                       "format") from None

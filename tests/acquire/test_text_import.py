@@ -236,6 +236,35 @@ def test_a_number_outside_the_documented_format_is_refused(tmp_path, cell, chunk
     with pytest.raises(SourceError, match=rf"n\.csv: line 32, column 'p': '{cell}' is not a number"):
         TextTable(path, chunk_bytes=chunk_bytes).read(["t", "p"])
 
+@pytest.mark.parametrize("chunk_bytes", [None, 4096])
+def test_a_file_cut_inside_its_last_line_is_refused_as_truncated(tmp_path, chunk_bytes):
+    """A file whose last line has no line end and too few fields (or a last field cut to a non-number)
+    ends there: the error says the file is truncated, not that a line is to be corrected; the same
+    short line with its line end is an ordinary bad line, and a whole last line without one is read."""
+    m = tmp_path / "m.toml"
+    extra = "" if chunk_bytes is None else f"chunk_bytes = {chunk_bytes}\n"
+    m.write_text(f'[csv]\ntime_column = "t"\n{extra}[analog.channels.p_cyl1]\ncolumn = "p1"\n'
+                 '[analog.channels.p_cyl2]\ncolumn = "p2"\n')
+    rows = "".join(f"{i * 1e-4:.4f},{np.sin(i):.5f},{np.cos(i):.5f}\n" for i in range(600))
+    cases = {
+        "cut2.csv": (rows + "0.0600,0.12", r"cut2\.csv: the file ends inside line 602: it has 2 of the 3 fields the "
+                                          r"header row declares and no line end, so the file is truncated there"),
+        "cut1.csv": (rows + "0.06", r"cut1\.csv: the file ends inside line 602: it has 1 of the 3 fields"),
+        "cutsign.csv": (rows + "0.0600,0.12,-", r"cutsign\.csv: the file ends inside line 602: its last field, '-', is "
+                                                r"not a number and no line end, so the file is truncated there"),
+        "short.csv": (rows + "0.0600,0.12\n", r"short\.csv: line 602 has 2 fields, but the header row declares 3 "
+                                             r".*; correct or delete that line"),
+    }
+    for name, (body, msg) in cases.items():
+        p = tmp_path / name
+        p.write_text("t,p1,p2\n" + body)
+        with pytest.raises(SourceError, match=msg):
+            list(CsvSource(p, m).blocks())
+    whole = tmp_path / "whole.csv"
+    whole.write_text("t,p1,p2\n" + rows + "0.0600,0.12000,0.5")
+    assert sum(len(b) for b in CsvSource(whole, m).blocks()) == 601
+
+
 
 def test_every_documented_number_spelling_reads_as_python_does(tmp_path):
     cells = ["1", "+1", "-1", "1.", ".5", "-.5", "1e5", "1E+05", "2.5e-3", "007", "nan", "NaN", "-inf", "Infinity"]
