@@ -1,4 +1,4 @@
-"""Import CAN log files (.blf, .asc, candump .log, .trc) into the tooth-stream blocks.
+"""Import CAN log files (.blf, .asc, candump .log, .trc, python-can .csv) into the tooth-stream blocks.
 
 python-can's :class:`can.LogReader` reads the file; every frame goes through the same
 :class:`~crankpress.acquire.can_stream.ToothStreamDecoder` as on the live path, so a log of
@@ -26,10 +26,28 @@ from .sources import Option, Source, SourceError
 if TYPE_CHECKING:
     import can
 
-__all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "log_end", "read_can_log"]
+__all__ = ["CanLogSource", "CAN_LOG_SUFFIXES", "PYTHON_CAN_CSV_HEADER", "is_python_can_csv", "log_end",
+           "read_can_log"]
 
 #: Log formats read through python-can (by file suffix).
 CAN_LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc")
+#: The first line of python-can's CSV log (``can.CSVWriter``; ``can.CSVReader`` reads it back). A
+#: ``.csv`` file is a text table (the ``csv`` source) unless it starts with this line.
+PYTHON_CAN_CSV_HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"
+
+
+def is_python_can_csv(path: str | Path) -> bool:
+    """Whether ``path`` is a ``.csv`` CAN log written by python-can: its first line is
+    :data:`PYTHON_CAN_CSV_HEADER` (the one rule; ``import`` then reads it as a CAN log)."""
+    path = Path(path)
+    if path.suffix.lower() != ".csv":
+        return False
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            first = f.readline(len(PYTHON_CAN_CSV_HEADER) + 3)
+    except OSError:
+        return False
+    return first.strip() == PYTHON_CAN_CSV_HEADER
 
 
 def _open_log(path):
@@ -38,9 +56,10 @@ def _open_log(path):
 
     if not path.exists():
         raise SourceError(f"{path}: no such file")
-    if path.suffix.lower() not in CAN_LOG_SUFFIXES:
+    if path.suffix.lower() not in CAN_LOG_SUFFIXES and not is_python_can_csv(path):
         raise SourceError(f"{path}: not a CAN log this import reads "
-                          f"({', '.join(CAN_LOG_SUFFIXES)})")
+                          f"({', '.join(CAN_LOG_SUFFIXES)}, or a .csv of python-can whose first line is "
+                          f"{PYTHON_CAN_CSV_HEADER!r})")
     if path.stat().st_size == 0:
         raise SourceError(f"{path}: the CAN log is empty; give a log with frames")
     try:
@@ -61,7 +80,7 @@ def log_end(path: str | Path) -> dict | None:
     """Where the log ``path`` ends early, by its own structure, or None when it looks complete.
 
     A .blf header declares the file's size: a file shorter than that was cut (a copy or a
-    writer that stopped), at its own size. A text log (.asc, .log, .trc) whose last line
+    writer that stopped), at its own size. A text log (.asc, .log, .trc, .csv) whose last line
     has no line end was cut inside that line, which is not read (a part of a frame line
     would read as another frame); an .asc without its closing ``End TriggerBlock`` line
     (every Vector and python-can writer ends with it) ends early at its size. A text log
@@ -197,7 +216,7 @@ class CanLogSource(Source):
     Parameters
     ----------
     path : str or Path
-        The log (.blf, .asc, candump .log, .trc).
+        The log (.blf, .asc, candump .log, .trc, or a python-can .csv: :func:`is_python_can_csv`).
     layout : FrameLayout
         Identifiers and variant of the tooth stream.
     bus_channel : str
@@ -215,7 +234,8 @@ class CanLogSource(Source):
     name = "can-log"
     kind = RecordingKind.CAN_FRAMES
     suffixes = CAN_LOG_SUFFIXES
-    description = "CAN log (.blf, .asc, candump .log, .trc) of the tooth stream, read with python-can"
+    description = ("CAN log (.blf, .asc, candump .log, .trc; a .csv written by python-can too) of the tooth "
+                   "stream, read with python-can")
     options = (
         Option("--bus-channel", str, "bus name for the raw CAN topic /raw/can/<name> (default can0)", "can0"),
         *STREAM_OPTIONS,

@@ -198,8 +198,13 @@ class MappedFileSource(Source):
         """The source of ``path``; ``mapping`` (``--map``) is required; ``options`` are a
         subclass's own (declared in its ``options``), handed to its ``__init__``."""
         if mapping is None:
-            raise SourceError(f"{path}: importing {Path(path).suffix.lower()} needs --map MAP.toml "
-                              "(docs/importing.md)")
+            from .can_import import PYTHON_CAN_CSV_HEADER
+
+            suffix = Path(path).suffix.lower()
+            can_log = (f" (a CAN log written by python-can, its first line {PYTHON_CAN_CSV_HEADER!r}, is read "
+                       "without one)") if suffix == ".csv" else ""
+            raise SourceError(f"{path}: importing {suffix} needs a mapping of its columns and channels{can_log}; "
+                              "pass --map MAP.toml (docs/importing.md)")
         if not (isinstance(block_s, (int, float)) and math.isfinite(block_s) and block_s > 0):
             raise SourceError(f"--block-s must be > 0 s (got {block_s}); e.g. 0.1 for 100 ms blocks")
         return cls(path, mapping, block_s=block_s, **options)  # type: ignore[call-arg]  # the subclasses' __init__

@@ -458,6 +458,11 @@ def _import_source(args: argparse.Namespace) -> Source:
 
     cls = source_for_file(args.file)
     mapping = getattr(args, "mapping", None)
+    if mapping is None:
+        from ..acquire.can_import import CanLogSource, is_python_can_csv
+
+        if is_python_can_csv(args.file):  # a .csv CAN log of python-can, not a text table
+            cls = CanLogSource
     if cls.kind is not RecordingKind.ANGLE_DOMAIN and mapping is not None:
         from ..acquire.angle_import import AngleSource, is_angle_mapping
 

@@ -1,11 +1,11 @@
-"""CAN log import (.blf, .asc, candump .log, .trc) gives the same blocks as the live path."""
+"""CAN log import (.blf, .asc, candump .log, .trc, python-can .csv) gives the same blocks as the live path."""
 
 import can
 import numpy as np
 import pytest
 from helpers.can_logs import CLASSIC, FD, assert_blocks_equal, ecu, fault_totals, of, teeth_of
 
-from crankpress.acquire.can_import import CanLogSource
+from crankpress.acquire.can_import import PYTHON_CAN_CSV_HEADER, CanLogSource
 from crankpress.acquire.can_source import CanToothSource
 from crankpress.acquire.sim.ecu import inject_faults
 from crankpress.acquire.sources import SourceError
@@ -13,7 +13,7 @@ from crankpress.cli import main
 from crankpress.recording.blocks import ToothBlock
 
 WRITERS = {".blf": can.BLFWriter, ".asc": can.ASCWriter, ".log": can.CanutilsLogWriter,
-           ".trc": can.TRCWriter}
+           ".trc": can.TRCWriter, ".csv": can.CSVWriter}
 
 
 def _write(path, frames):
@@ -46,7 +46,7 @@ def faulty():
     return frames, expected, _live_blocks(frames, CLASSIC, "imp")
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc", ".csv"])
 def test_log_import_equals_live(tmp_path, faulty, suffix):
     frames, expected, live = faulty
     path = tmp_path / f"ecu{suffix}"
@@ -114,6 +114,27 @@ def test_cli_import_can_log(tmp_path, capsys):
     assert main(["import", str(path), "-o", str(out), "-q"]) == 2  # never overwritten
 
 
+def test_cli_imports_a_python_can_csv_log_without_a_mapping(tmp_path, capsys):
+    """A .csv whose first line is python-can's CSV header is a CAN log (read by can.CSVReader), not a
+    text table that needs --map: every tooth of the ECU arrives, as from the same frames in an .asc."""
+    frames = ecu(False).frames()
+    csv_log, asc_log = _write_and(tmp_path / "ecu.csv", frames), _write_and(tmp_path / "ecu.asc", frames)
+    assert csv_log.read_text().splitlines()[0] == PYTHON_CAN_CSV_HEADER
+    out_csv, out_asc = tmp_path / "ecu_csv.mcap", tmp_path / "ecu_asc.mcap"
+    assert main(["import", str(csv_log), "-o", str(out_csv), "-q"]) == 0
+    assert main(["import", str(asc_log), "-o", str(out_asc), "-q"]) == 0
+    assert "CAN: 1442 stream frames" in capsys.readouterr().out
+    from crankpress.recording.reader import open_recording
+
+    got, want = (list(open_recording(p).blocks("/raw/teeth/crank")) for p in (out_csv, out_asc))
+    assert sum(len(b) for b in got) == ecu(False).t_s.size
+    assert_blocks_equal(want, got)
+    table = tmp_path / "table.csv"  # any other .csv stays a text table of the csv source
+    table.write_text("time_s,p_cyl1\n0.0,1.0\n")
+    assert main(["import", str(table), "-o", str(tmp_path / "t.mcap"), "-q"]) == 2
+    assert f"its first line {PYTHON_CAN_CSV_HEADER!r}, is read without one); pass --map" in capsys.readouterr().err
+
+
 def test_log_without_the_stream_is_a_clear_error(tmp_path):
     path = _write_and(tmp_path / "other.log",
                       [can.Message(timestamp=1.0, arbitration_id=0x100, is_extended_id=False, data=b"\x01")])
@@ -147,7 +168,7 @@ def full_logs(tmp_path_factory):
     return {suffix: _write_and(d / f"full{suffix}", ecu(False).frames()) for suffix in WRITERS}
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc", ".csv"])
 def test_a_log_cut_in_half_is_imported_with_a_warning_naming_frames_and_byte(tmp_path, capsys, full_logs, suffix):
     data = full_logs[suffix].read_bytes()
     cut = tmp_path / f"half{suffix}"
@@ -173,7 +194,7 @@ def test_a_log_cut_in_half_is_imported_with_a_warning_naming_frames_and_byte(tmp
     assert fault_totals(got).get("bad_frame", 0) == 0  # a part of a frame line is not read as a frame
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc"])
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".trc", ".csv"])
 def test_a_complete_log_has_no_warning(full_logs, suffix):
     src = CanLogSource(full_logs[suffix])
     assert src.log_end is None and src.notes() == [] and "log_ends_early" not in src.metadata()["can"]
@@ -190,7 +211,8 @@ def test_an_asc_log_cut_at_a_line_end_is_noted_by_its_missing_end_line(tmp_path,
 
 
 @pytest.mark.parametrize("suffix, damage", [(".log", lambda ln: ln + " extra"), (".log", lambda ln: ln.split()[0]),
-                                            (".trc", lambda ln: ln.rsplit(" ", 3)[0] + " zz")])
+                                            (".trc", lambda ln: ln.rsplit(" ", 3)[0] + " zz"),
+                                            (".csv", lambda ln: ln.rsplit(",", 1)[0])])
 def test_a_malformed_frame_line_is_an_error_naming_the_line(tmp_path, full_logs, suffix, damage):
     lines = full_logs[suffix].read_text().splitlines()
     k = next(i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith(";")) + 10  # a frame line
