@@ -551,8 +551,8 @@ def set_tdc_offset_text(text: str, offset_deg: float) -> str:
             out = "".join(lines)
             break
     if out is None:
-        new = (f"tdc_offset_deg = {value}    # the index edge lies this many crank deg after the firing TDC of "
-               "cylinder 1 (crankpress tdc)\n")
+        new = (f"tdc_offset_deg = {value}    # the index edge (tooth 0 of a wheel) lies this many crank deg after "
+               "the firing TDC of cylinder 1 (crankpress tdc)\n")
         if header is not None:
             lines.insert(header + 1, new)
             out = "".join(lines)

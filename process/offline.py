@@ -364,6 +364,14 @@ def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = Non
             raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
 
 
+def missing_calibration_warning(chain: str) -> str | None:
+    """The warning line of a command run on a recording of ``chain`` (``RecordingInfo.chain``)
+    without the calibration that chain takes (:func:`check_calibration_options`): what its crank
+    angle then assumes. None for an angle-domain export, which takes none."""
+    return {"encoder": "warning: no --encoder calibration: the marks are taken as exactly 1 deg apart",
+            "teeth": "warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart"}.get(chain)
+
+
 def _silent(line: str) -> None:
     """The default ``say`` / ``warn`` of :func:`plan_processing`: the line is only kept in the plan's notes."""
 
@@ -453,12 +461,12 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
 
         cal = ToothCalibration.load(tooth_path) if tooth_path is not None else None
         if cal is None:
-            note("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart", say)
+            note(str(missing_calibration_warning(info.chain)), say)
     else:
         from .calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
         enc = EncoderCalibration.load(enc_path, ppr=encoder_ppr(info.metadata)) if enc_path is not None else None
-        if enc is None:
+        if enc is None:  # what it costs here (tdc says what it assumes: missing_calibration_warning)
             note("warning: no --encoder calibration: acceleration will carry the encoder's mark errors", say)
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))

@@ -37,9 +37,9 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
             "pressure plus the thermodynamic loss angle estimated from the trace (a single-zone "
             "fit with wall heat loss and blow-by), and the symmetry of the pressure curve "
             "(corrected for the heat-loss asymmetry; the raw axis is shown too). Each is "
-            "reported with its spread over cycles, per cylinder. The offset (the index edge "
-            "lies tdc_offset_deg crank deg after the firing TDC) is written into an engine "
-            "description. Exits non-zero when the methods disagree by more than --tolerance "
+            "reported with its spread over cycles, per cylinder. The offset (the index edge, "
+            "or tooth 0 of a tooth wheel, lies tdc_offset_deg crank deg after the firing TDC) is written "
+            "into an engine description. Exits non-zero when the methods disagree by more than --tolerance "
             "or no cycle is usable."
         ),
         epilog=(
@@ -51,7 +51,9 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
     add_input(p, "file", expects="a raw .mcap recording of motored cycles", help="raw recording (.mcap) of "
               "motored (fuel-cut) cycles with cylinder pressure")
     add_input(p, "--encoder", expects="an encoder calibration .json",
-              help="encoder calibration (.json from `crankpress calibrate`)")
+              help="encoder calibration (.json from `crankpress calibrate`) of an encoder recording")
+    add_input(p, "--tooth-calibration", expects="a tooth calibration .json",
+              help="learned tooth angles (.json) of a tooth-wheel recording (/raw/teeth/), as for `process`")
     add_input(p, "--engine", expects="an engine description .toml",
               help="engine description (.toml): the TDCs are sought around its [engine] tdc_offset_deg "
                    "(so a large offset is found too), and -o writes a copy of it with the new offset")
@@ -76,8 +78,16 @@ def _fmt(v: float) -> str:
     return "    -" if not math.isfinite(v) else f"{v:+.3f}"
 
 
-def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> str:
-    """Readable summary of a :class:`~crankpress.process.tdc.TdcResult`."""
+def _offset_line(offset_deg: float, reference: str) -> str:
+    """The summary's last line: the offset and where ``reference`` (``RecordingKind.angle_reference``) lies."""
+    return (f"tdc_offset_deg = {offset_deg:+.3f}: {reference} lies {abs(offset_deg):.3f} deg "
+            f"{'after' if offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
+
+
+def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float,
+                       reference: str = "the index edge") -> str:
+    """Readable summary of a :class:`~crankpress.process.tdc.TdcResult`; ``reference``: what the offset
+    places (``RecordingKind.angle_reference`` of the recording)."""
     import numpy as np
 
     from ..process.tdc import rejection_groups
@@ -111,13 +121,13 @@ def format_tdc_summary(res: TdcResult, source: Path, tolerance_deg: float) -> st
         lines.append(f"    {n} x {example}")
     for w in res.warnings:
         lines.append(f"warning: {w}")
-    lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
-                 f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
+    lines.append(_offset_line(res.offset_deg, reference))
     return "\n".join(fit(line) for line in lines)
 
 
-def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
-    """Readable summary of a :class:`~crankpress.process.tdc.FiredTdcResult`."""
+def format_fired_summary(res: FiredTdcResult, source: Path, reference: str = "the index edge") -> str:
+    """Readable summary of a :class:`~crankpress.process.tdc.FiredTdcResult`; ``reference`` as
+    :func:`format_tdc_summary`'s."""
     import numpy as np
 
     from ..process.tdc import rejection_groups
@@ -137,8 +147,7 @@ def format_fired_summary(res: FiredTdcResult, source: Path) -> str:
     for n, example in rejection_groups(res.rejected):
         lines.append(f"    {n} x {example}")
     lines += [f"warning: {w}" for w in res.warnings]
-    lines.append(f"tdc_offset_deg = {res.offset_deg:+.3f}: the index edge lies {abs(res.offset_deg):.3f} deg "
-                 f"{'after' if res.offset_deg >= 0 else 'before'} the firing TDC of cylinder 1")
+    lines.append(_offset_line(res.offset_deg, reference))
     from ..wording import fit
 
     return "\n".join(fit(line) for line in lines)
@@ -148,7 +157,7 @@ def run_tdc(args: argparse.Namespace) -> int:
     from ..progress import starting
     from ..recording.output import OutputKind, atomic_output, check_output
 
-    inputs = (args.file, args.encoder, args.engine)
+    inputs = (args.file, args.encoder, args.tooth_calibration, args.engine)
     if args.output is not None:
         check_output(args.output, inputs=inputs, overwrite=args.overwrite, what=OutputKind.ENGINE)
     starting(f"estimating the TDC offset from {args.file}")
@@ -160,13 +169,19 @@ def run_tdc(args: argparse.Namespace) -> int:
 
     engine = engine_override(args)
     info = read_info(args.file)
-    from ..process.offline import check_calibration_options
+    from ..process.offline import check_calibration_options, missing_calibration_warning
+    from ..process.tooth_calibration import ToothCalibration
 
-    check_calibration_options(info, encoder=args.encoder)
+    check_calibration_options(info, encoder=args.encoder, tooth_calibration=args.tooth_calibration)
     check_against(args, engine, info)
-    cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
-    if cal is None:
-        print("warning: no --encoder calibration: the marks are taken as exactly 1 deg apart")
+    cal: EncoderCalibration | ToothCalibration | None = None
+    if args.encoder:
+        cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata))
+    elif args.tooth_calibration:
+        cal = ToothCalibration.load(args.tooth_calibration)
+    elif (missing := missing_calibration_warning(info.chain)) is not None:
+        print(missing)
+    reference = info.kind.angle_reference if info.kind is not None else "the index edge"
     expected = engine.tdc_offset_deg if engine is not None and engine.tdc_offset_deg is not None else 0.0
     from ..process.tdc import find_fired_tdc_offset
 
@@ -196,14 +211,14 @@ def run_tdc(args: argparse.Namespace) -> int:
         if fres is None:
             fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2),
                                         progress=not args.quiet)
-        print(format_fired_summary(fres, args.file))
+        print(format_fired_summary(fres, args.file, reference))
         why = fres.usable()
         if why is not None:
             raise TdcError(f"{args.file}: no TDC offset from the fired cycles: {why}; nothing written. Record "
                            "motored (fuel-cut) cycles, `crankpress record --motored`")
         offset = fres.offset_deg
     else:
-        print(format_tdc_summary(res, args.file, args.tolerance))
+        print(format_tdc_summary(res, args.file, args.tolerance, reference))
         if not res.disagreement_deg <= args.tolerance:
             raise TdcError(f"{args.file}: the thermodynamic and symmetry methods differ by "
                            f"{res.disagreement_deg:.3f} deg, more than --tolerance {args.tolerance:g} deg; nothing "

@@ -68,6 +68,14 @@ class RecordingKind(enum.Enum):
         return "encoder" if self is RecordingKind.ENCODER else "teeth"
 
     @property
+    def angle_reference(self) -> str:
+        """What ``tdc_offset_deg`` places after the firing TDC of cylinder 1 on this kind, as a
+        summary names it: the encoder's index edge, tooth 0 of a tooth wheel (the first tooth after
+        its longest gap, crankpress.wheel), or an angle-domain export's angle 0."""
+        return {"encoder": "the index edge", "teeth": "tooth 0 of the crank wheel",
+                "angle": "angle 0 of the file's angle column"}[self.chain]
+
+    @property
     def has_kinematics(self) -> bool:
         """Whether its crank signal gives crank speed and acceleration (an angle-domain export has none)."""
         return self is not RecordingKind.ANGLE_DOMAIN

@@ -240,10 +240,13 @@ FOUR_CYL_FAR_ENGINE = ("[engine]\nbore_mm = 86.0\nstroke_mm = 86.0\nconrod_mm = 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("source, offset_deg", [("sim", -137.0), ("sim-teeth", 100.0)])
-def test_tdc_finds_an_index_or_tooth_far_from_tdc_without_a_rough_value(tmp_path, source, offset_deg):
+def test_tdc_finds_an_index_or_tooth_far_from_tdc_without_a_rough_value(tmp_path, capsys, source, offset_deg):
     """An index 137 deg before TDC, a tooth 0 100 deg after it, nothing stated: before the fix the
     cycle phase was sought 5..35 deg after the index (`cannot tell the firing TDC`), and on the
-    wheel the pegging of the index frame gave a negative intake pressure (an internal error)."""
+    wheel the pegging of the index frame gave a negative intake pressure (an internal error). The
+    summary names what the offset places and the calibration the recording takes (on the wheel: tooth 0
+    and --tooth-calibration, which `tdc` takes as `process` does; before, it spoke of the index edge and
+    of --encoder, and refused --encoder naming a --tooth-calibration it had not)."""
     cfg = SimConfig().replace(encoder={"index_angle_deg": offset_deg if source == "sim" else 0.0}, **FOUR_CYL_FAR)
     (tmp_path / "bed.toml").write_text(cfg.to_toml())
     (tmp_path / "engine.toml").write_text(FOUR_CYL_FAR_ENGINE)
@@ -251,10 +254,27 @@ def test_tdc_finds_an_index_or_tooth_far_from_tdc_without_a_rough_value(tmp_path
     assert main(["record", *wheel, "--config", str(tmp_path / "bed.toml"), "--motored", "--rpm", "1200",
                  "--cycles", "12", "--seed", "3", "--sample-rate", "25000", "-o", str(tmp_path / "m.mcap"),
                  "-q"]) == 0
+    capsys.readouterr()
     assert main(["tdc", str(tmp_path / "m.mcap"), "--engine", str(tmp_path / "engine.toml"), "-o",
                  str(tmp_path / "found.toml"), "-q"]) == 0
     found = tomllib.loads((tmp_path / "found.toml").read_text())["engine"]["tdc_offset_deg"]
     assert abs(found - offset_deg) < 0.1, found
+    said = " ".join(capsys.readouterr().out.split())
+    where = "after" if offset_deg > 0 else "before"
+    if source == "sim":
+        assert "warning: no --encoder calibration: the marks are taken as exactly 1 deg apart" in said
+        assert f"tdc_offset_deg = {found:+.3f}: the index edge lies {abs(found):.3f} deg {where} the firing" in said
+        return
+    assert "warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart" in said
+    assert "--encoder" not in said and "index edge" not in said, said
+    assert f"tdc_offset_deg = {found:+.3f}: tooth 0 of the crank wheel lies {abs(found):.3f} deg {where} the " in said
+    from crankpress.process.tooth_calibration import ToothCalibration
+
+    ToothCalibration.nominal(60, 2).save(tmp_path / "teeth.json")  # the teeth where the simulator puts them
+    assert main(["tdc", str(tmp_path / "m.mcap"), "--engine", str(tmp_path / "engine.toml"), "--tooth-calibration",
+                 str(tmp_path / "teeth.json"), "-q"]) == 0
+    said = " ".join(capsys.readouterr().out.split())
+    assert "no --tooth-calibration" not in said and f"tdc_offset_deg = {found:+.3f}: tooth 0" in said, said
 
 
 @pytest.mark.slow
