@@ -755,7 +755,8 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
     every cycle's cylinder, saturation fraction and highest sample), and a warning instead of a
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`), and how many cycles misfired or
-    burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`), and
+    burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`; how many
+    of them are flagged, whose heat release cannot be right either: a clipped trace reads as a partial burn), and
     how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock)."""
     from ..recording.blocks import CombustionClass, CycleFlag
     from ..wording import fit, plural
@@ -779,12 +780,16 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
             continue
         lines.append(f"  warning: {n} of {plural(len(flags), 'cylinder-cycle')} flagged {flag.name}: {what[flag]}")
     classes = [CombustionClass(c) for c in combustion]
-    odd = [f"{plural(classes.count(c), what)}" for c, what in ((CombustionClass.MISFIRE, "misfire"),
-                                                               (CombustionClass.PARTIAL_BURN, "partial burn"))
+    odd_classes = (CombustionClass.MISFIRE, CombustionClass.PARTIAL_BURN)
+    odd = [f"{plural(classes.count(c), what)}" for c, what in zip(odd_classes, ("misfire", "partial burn"))
            if c in classes]
     if odd:
+        n_odd = sum(c in odd_classes for c in classes)
+        n_flagged = sum(c in odd_classes and f != 0 for c, f in zip(classes, flags))
+        among = "" if n_flagged == 0 else (f"; {'all' if n_flagged == n_odd else n_flagged} of them in flagged "
+                                           "cylinder-cycles, whose heat release cannot be right either")
         lines.append(f"  combustion: {' and '.join(odd)} in {plural(len(classes), 'cylinder-cycle')} (from the "
-                     "heat release)")
+                     f"heat release){among}")
     knocked = [mapo for onset, mapo in knock if np.isfinite(onset)]
     if knocked:
         lines.append(f"  knock: {len(knocked)} of {plural(len(knock), 'cylinder-cycle')} knocked (MAPO median "

@@ -216,6 +216,14 @@ def test_cov_and_lnv_of_every_figure_by_one_rule():
     lines = format_figures([20.0, 21.0, 22.0, 9.0], [4.0, 5.0, 6.0, -1.0], [0, 0, 0, 0], combustion=[1, 2, 1, 3])
     assert "  combustion: 1 misfire and 1 partial burn in 4 cylinder-cycles (from the heat release)" in lines
     assert not any("combustion" in s for s in format_figures([20.0], [4.0], [0], combustion=[1]))
+    # a flagged cycle's class is counted and said to be flagged (a clipped trace reads as a partial burn)
+    said = " ".join(format_figures([20.0, 21.0, 22.0, 9.0], [4.0, 5.0, 6.0, -1.0], [8, 0, 0, 0],
+                                   combustion=[2, 2, 1, 3])).split()
+    assert ("combustion: 1 misfire and 2 partial burns in 4 cylinder-cycles (from the heat release); 1 of them in "
+            "flagged cylinder-cycles, whose heat release cannot be right either") in " ".join(said)
+    said = " ".join(format_figures([9.0, 21.0], [4.0, 5.0], [8, 0], combustion=[2, 1])).split()
+    assert ("combustion: 1 partial burn in 2 cylinder-cycles (from the heat release); all of them in flagged "
+            "cylinder-cycles, whose heat release cannot be right either") in " ".join(said)
     knock = [(np.nan, 0.02), (12.5, 1.0), (np.nan, 0.03), (9.0, 3.0)]  # onset NaN: the cycle did not knock
     assert ("  knock: 2 of 4 cylinder-cycles knocked (MAPO median 2.00 bar, largest 3.00 bar)"
             in format_figures([20.0] * 4, [4.0] * 4, [0] * 4, knock=knock))
