@@ -122,7 +122,7 @@ def split_counts(n: int) -> tuple[int, int, int]:
     if n >= sum(DEFAULT_SPLIT) + MIN_TEST_CYCLES:
         return DEFAULT_SPLIT
     if n < MIN_SPLIT_CYCLES:
-        raise ValueError(f"{plural(n, 'usable cycle')} are too few to choose a split (at least "
+        raise ValueError(f"{plural(n, 'usable cycle')} {'is' if n == 1 else 'are'} too few to choose a split (at least "
                          f"{MIN_SPLIT_CYCLES}); {_fitting_advice(n)}")
     n_train, n_val, gap = (int(f * n) for f in SPLIT_FRACTIONS)
     return n_train, n_val, gap

@@ -63,6 +63,11 @@ def test_sixty_cycles_say_the_split_and_what_the_default_needs():
     assert long.chosen and not long.departs(400)
 
 
+def test_one_cycle_is_too_few_in_the_singular():
+    with pytest.raises(ValueError, match=r"^1 usable cycle is too few to choose a split \(at least "):
+        Split.choose(1)
+
+
 @pytest.mark.parametrize("n", range(3, MIN_SPLIT_CYCLES))
 def test_too_few_cycles_to_choose_a_split_name_the_options_with_values_that_fit(n):
     with pytest.raises(ValueError, match="too few to choose a split") as err:
