@@ -209,7 +209,11 @@ class CsvSource(MappedFileSource):
             raise SourceError(f"{self.path}: time column {self.time_column!r} does not increase over its first "
                               f"{t.size} rows; {_STATE_RATE}")
         off = np.flatnonzero(np.abs(dt - step) > _UNIFORM_TOL * step)
-        q = time_quantum(printed) * self.time_scale
+        # the printed precision of the rows before the first step that departs by more than a step (no
+        # precision finer than the step moves one that far: a gap, or a value such as 1e308 that would
+        # set the precision alone); that step is named by the uniform check of the blocks
+        wild = np.flatnonzero(np.abs(dt - step) > step)
+        q = time_quantum(printed[:int(wild[0]) + 1] if wild.size else printed) * self.time_scale
         # the column's printed precision decides only where it alone makes the steps depart
         quantised = bool(off.size) and q > _UNIFORM_TOL * step and abs(dt[off[0]] - step) <= _quantum_tol(q, step)
         if quantised:
@@ -426,7 +430,8 @@ class _AnalogBlocks:
             bad = ~np.isfinite(v)
             if bad.any():
                 raise SourceError(f"{self.src.path}: line {first_line + int(np.argmax(bad))}, column {t['column']!r}: "
-                                  f"{v[bad][0]} is not a finite number (analog.channels.{role})")
+                                  f"{v[bad][0]} is not a finite number (analog.channels.{role}); correct or delete "
+                                  "that line")
             chan, v = analog_column(role, t, {}, v, str(self.src.path))
             span = self.spans.setdefault(role, PressureSpan())
             add_pressure_samples(span, chan, v)

@@ -201,7 +201,11 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
                     r"gap\.csv: line 42: time column 'Time \[s\]' steps by 0\.0011 s, not 0\.0001 s"),
         "short.csv": (rows + "0.0040\n", r"short\.csv: line 42 has 1 fields, but the header row declares 2"),
         "empty.csv": (rows + "0.0040,\n", r"empty\.csv: line 42, column 'Pressure \[V\]': '' is not a number"),
-        "nan.csv": (rows + "0.0040,nan\n", r"nan\.csv: line 42, column 'Pressure \[V\]': nan is not a finite"),
+        "nan.csv": (rows + "0.0040,nan\n", r"nan\.csv: line 42, column 'Pressure \[V\]': nan is not a finite number "
+                                        r"\(analog.channels.p_cyl1\); correct or delete that line"),
+        # a wild time (a fuzzed digit) set the printed precision alone: 'the arithmetic divided by zero' before
+        "huge.csv": ("".join(r if i != 20 else "1e308," + r.split(",")[1] for i, r in enumerate(rows.splitlines(True))),
+                     r"huge\.csv: line 22: time column 'Time \[s\]' steps by 1e\+308 s, not 0\.0001 s"),
     }
     for name, (body, msg) in cases.items():
         p = tmp_path / name
