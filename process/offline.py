@@ -364,6 +364,14 @@ def check_calibration_options(info: RecordingInfo, *, encoder: Path | None = Non
             raise ValueError(f"{flag} {path}: {info.name} is {what}, whose processing would not use it{hint}")
 
 
+def missing_calibration_warning(chain: str) -> str | None:
+    """The warning line of a command run on a recording of ``chain`` (``RecordingInfo.chain``)
+    without the calibration that chain takes (:func:`check_calibration_options`): what its crank
+    angle then assumes. None for an angle-domain export, which takes none."""
+    return {"encoder": "warning: no --encoder calibration: the marks are taken as exactly 1 deg apart",
+            "teeth": "warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart"}.get(chain)
+
+
 def _silent(line: str) -> None:
     """The default ``say`` / ``warn`` of :func:`plan_processing`: the line is only kept in the plan's notes."""
 
@@ -453,12 +461,12 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
 
         cal = ToothCalibration.load(tooth_path) if tooth_path is not None else None
         if cal is None:
-            note("warning: no --tooth-calibration: the teeth are taken as exactly one pitch apart", say)
+            note(str(missing_calibration_warning(info.chain)), say)
     else:
         from .calibration import EncoderCalibration, check_against_recording, encoder_ppr
 
         enc = EncoderCalibration.load(enc_path, ppr=encoder_ppr(info.metadata)) if enc_path is not None else None
-        if enc is None:
+        if enc is None:  # what it costs here (tdc says what it assumes: missing_calibration_warning)
             note("warning: no --encoder calibration: acceleration will carry the encoder's mark errors", say)
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
@@ -747,7 +755,8 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
     every cycle's cylinder, saturation fraction and highest sample), and a warning instead of a
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`), and how many cycles misfired or
-    burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`), and
+    burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`; how many
+    of them are flagged, whose heat release cannot be right either: a clipped trace reads as a partial burn), and
     how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock)."""
     from ..recording.blocks import CombustionClass, CycleFlag
     from ..wording import fit, plural
@@ -771,12 +780,16 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
             continue
         lines.append(f"  warning: {n} of {plural(len(flags), 'cylinder-cycle')} flagged {flag.name}: {what[flag]}")
     classes = [CombustionClass(c) for c in combustion]
-    odd = [f"{plural(classes.count(c), what)}" for c, what in ((CombustionClass.MISFIRE, "misfire"),
-                                                               (CombustionClass.PARTIAL_BURN, "partial burn"))
+    odd_classes = (CombustionClass.MISFIRE, CombustionClass.PARTIAL_BURN)
+    odd = [f"{plural(classes.count(c), what)}" for c, what in zip(odd_classes, ("misfire", "partial burn"))
            if c in classes]
     if odd:
+        n_odd = sum(c in odd_classes for c in classes)
+        n_flagged = sum(c in odd_classes and f != 0 for c, f in zip(classes, flags))
+        among = "" if n_flagged == 0 else (f"; {'all' if n_flagged == n_odd else n_flagged} of them in flagged "
+                                           "cylinder-cycles, whose heat release cannot be right either")
         lines.append(f"  combustion: {' and '.join(odd)} in {plural(len(classes), 'cylinder-cycle')} (from the "
-                     "heat release)")
+                     f"heat release){among}")
     knocked = [mapo for onset, mapo in knock if np.isfinite(onset)]
     if knocked:
         lines.append(f"  knock: {len(knocked)} of {plural(len(knock), 'cylinder-cycle')} knocked (MAPO median "
