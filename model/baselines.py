@@ -540,6 +540,29 @@ class InverseModel:
         self.samples_per_cycle = d.shape[1]
         return self
 
+    def shift(self, offset_bar: np.ndarray) -> InverseModel:
+        """Subtract ``offset_bar`` (samples_per_cycle,), bar, from the reconstruction at each cycle
+        position: in each angle window the least-squares fit of the offset by the window's angle
+        columns (its constant and Chebyshev terms in the angle) comes off their coefficients, so a
+        window of one sample (the lagged inverse at its own step) shifts exactly. The kinematic
+        columns are untouched; streaming and chained prediction shift alike. Returns self."""
+        if self.coef is None:
+            raise ValueError("InverseModel is not trained: call fit first")
+        off = np.asarray(offset_bar, dtype=np.float64)
+        if off.shape != (self.samples_per_cycle,):
+            raise ValueError(f"offset of shape {off.shape}; the model's cycle has {self.samples_per_cycle} samples")
+        n_w = self._n_window(self.window_deg)
+        n_angle = 1 + min(self.angle_order, n_w - 1)
+        x_th = (2.0 * np.arange(n_w) + 1.0) / n_w - 1.0
+        basis = np.stack([np.ones(n_w), *chebyshev_columns(x_th, n_angle - 1)], axis=1)
+        coef = np.array(self.coef, dtype=np.float64)
+        for w in range(coef.shape[0]):
+            part = off[w * n_w:(w + 1) * n_w]
+            if part.size:
+                coef[w, :n_angle] -= np.linalg.lstsq(basis[:part.size], part, rcond=None)[0]
+        self.coef = coef
+        return self
+
     # ---- prediction ------------------------------------------------------------------
 
     def _predict_flat(self, v: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -326,11 +326,16 @@ class RagdEstimator:
         The trained network (set by :meth:`fit`).
     prior : estimator, optional
         Fitted by :meth:`fit` (or loaded with the network).
+    debias : bool
+        With an inverse-model prior, after training: take the sum's mean error at each cycle
+        position over the training cycles off the prior's constant terms (:meth:`fit`).
 
     Attributes
     ----------
     result : TrainResult or None
         The last :meth:`fit` (curves, best epoch, final online weights); ``None`` when loaded.
+    debias_rms_bar : float or None
+        The RMS over the cycle of the offset :meth:`fit` took off (None: none taken).
     """
 
     kind: ClassVar[str] = EstimatorKind.RAGD.value
@@ -343,13 +348,23 @@ class RagdEstimator:
     model: NarxModel | None = None
     result: TrainResult | None = field(default=None, repr=False)
     prior: Estimator | None = None
+    debias: bool = True
+    debias_rms_bar: float | None = field(default=None, repr=False)
 
     def fit(self, u_train: np.ndarray, d_train: np.ndarray, u_val: np.ndarray | None = None,
             d_val: np.ndarray | None = None, *, progress: Progress | None = None,
             chains: Sequence[np.ndarray] | None = None) -> RagdEstimator:
         """Train by :func:`train_narx`; the validation cycles choose the epoch (required). ``chains``: the
         runs of consecutive cycles among the training then validation cycles, for an inverse-model
-        prior (:meth:`crankpress.model.baselines.InverseModel.fit`); the network ignores them."""
+        prior (:meth:`crankpress.model.baselines.InverseModel.fit`); the network ignores them.
+
+        With an inverse-model prior and :attr:`debias`, the reconstruction's mean error at each cycle
+        position over the training cycles (the network of the chosen epoch closed loop over them, on
+        its prior's pressure) is then taken off the prior's constant terms
+        (:meth:`~crankpress.model.baselines.InverseModel.shift`): the residual the network learns has
+        zero mean at every position, but its closed-loop output does not, and an offset of a tenth of
+        a bar over the stroke moves the net IMEP by several per cent while the pressure MSE that
+        trains the network barely sees it (docs/model.md, *RAGD on a prior*)."""
         from crankpress.model.baselines import InverseModel
 
         if u_val is None or d_val is None:
@@ -369,6 +384,12 @@ class RagdEstimator:
         self.result = train_narx(u_train, d_train, u_val, d_val, self.narx, self.config,
                                  teacher_forced=self.teacher_forced, scaling=scaling, progress=progress, **base)
         self.model = self.result.model
+        self.debias_rms_bar = None
+        if self.debias and isinstance(self.prior, InverseModel) and base:
+            err = base["base_train"] + N.predict_closed_loop(self.model, u_train) - np.asarray(d_train, np.float64)
+            offset = err.mean(axis=0)
+            self.prior.shift(offset)
+            self.debias_rms_bar = float(np.sqrt(np.mean(offset ** 2)))
         return self
 
     def _trained(self) -> NarxModel:

@@ -98,8 +98,62 @@ CFG = RagdConfig(n_epochs=5, cycles_per_epoch=2, seed=1)
 @pytest.fixture(scope="module")
 def on_prior(data):
     u, d = data
-    return RagdEstimator(SMALL, CFG, prior=LaggedInverse(omega_index=None, alpha_index=0)).fit(
+    return RagdEstimator(SMALL, CFG, prior=LaggedInverse(omega_index=None, alpha_index=0), debias=False).fit(
         u[:4], d[:4], u[4:6], d[4:6])
+
+
+def test_debias_takes_the_sums_mean_error_off_the_prior_at_every_position(data):
+    u, d = data
+    d = d + 3.0 * np.tanh(u[..., 0] / np.std(u)) ** 2  # not linear in the kinematics: the network has work
+
+    def fit(debias):
+        prior = LaggedInverse(omega_index=None, alpha_index=0)
+        return RagdEstimator(SMALL, CFG, prior=prior, debias=debias).fit(u[:4], d[:4], u[4:6], d[4:6])
+
+    on_prior, deb = fit(False), fit(True)
+    assert np.array_equal(deb.model.W, on_prior.model.W) and np.array_equal(deb.model.V, on_prior.model.V)
+    off = (on_prior.predict(u[:4]) - d[:4]).mean(axis=0)
+    rms = float(np.sqrt(np.mean(off ** 2)))
+    assert rms > 1e-4  # bar: there is an offset to take off, 10^4 times the tolerances below
+    assert deb.debias_rms_bar == pytest.approx(rms, rel=1e-12) and on_prior.debias_rms_bar is None
+    # the sum now has zero mean error at every position of the training cycles ...
+    assert np.max(np.abs((deb.predict(u[:4]) - d[:4]).mean(axis=0))) < 1e-9 * float(np.max(np.abs(d)))
+    # ... and every reconstruction is the one without, less that offset
+    np.testing.assert_allclose(deb.predict(u[6:]), on_prior.predict(u[6:]) - off, rtol=0,
+                               atol=1e-9 * float(np.max(np.abs(d))))
+    # streamed in uneven blocks it is the same, bit for bit
+    flat = u[6:].reshape(-1, u.shape[-1])
+    state, parts = deb.initial_state(), []
+    for a, b in ((0, 1), (1, 500), (500, 1777), (1777, flat.shape[0])):
+        state, p = deb.predict_stream(state, flat[a:b])
+        parts.append(p)
+    assert np.array_equal(np.concatenate(parts), deb.predict(u[6:]).ravel())
+
+
+def test_an_inverse_models_shift_is_the_least_squares_of_the_offset_on_each_windows_angle_terms(data):
+    from crankpress.model.baselines import InverseModel, chebyshev_columns
+
+    u, d = data
+    spc = d.shape[1]
+    est = InverseModel(omega_index=None, alpha_index=0, window_degs=(6.0,), orders=(1,)).fit(
+        u[:4], d[:4], u[4:6], d[4:6])
+    n_w = 6
+    before = est.predict(u[6:])
+    rng = np.random.default_rng(3)
+    x = (2.0 * np.arange(n_w) + 1.0) / n_w - 1.0
+    basis = np.stack([np.ones(n_w), *chebyshev_columns(x, 2)], axis=1)
+    inside = (basis @ rng.standard_normal((3, spc // n_w))).T.ravel()  # a quadratic in each window
+    est.shift(inside)
+    np.testing.assert_allclose(est.predict(u[6:]), before - inside, rtol=0, atol=1e-9)
+    est.shift(-inside)
+    general = rng.standard_normal(spc)
+    est.shift(general)
+    moved = (before - est.predict(u[6:]))[0]  # what came off, the same in every cycle
+    for w in range(spc // n_w):  # the remainder is orthogonal to the window's angle terms
+        r = general[w * n_w:(w + 1) * n_w] - moved[w * n_w:(w + 1) * n_w]
+        assert np.max(np.abs(basis.T @ r)) < 1e-9
+    with pytest.raises(ValueError, match="offset of shape"):
+        est.shift(np.zeros(spc + 1))
 
 
 def test_ragd_on_a_prior_is_the_trainer_on_the_residual(data, on_prior):
