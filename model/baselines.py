@@ -661,7 +661,7 @@ class LaggedInverse(InverseModel):
 
     In each angle window (one sample at the default 1 deg)::
 
-        p = c_0 + c_1 x_omega + c_2 x_alpha + c_3 x_jerk + sum_l c_l x_alpha(theta - lag_l)
+        p = c_0 + c_1 x_omega^2 + c_2 x_alpha + c_3 x_jerk + sum_l c_l x_alpha(theta - lag_l)
 
     the same mapping of each variable to [-1, 1] and the same per-window ridge least squares
     as :class:`InverseModel`, first order only. Why the lags: the measured acceleration is
@@ -669,12 +669,19 @@ class LaggedInverse(InverseModel):
     few earlier accelerations let a linear map undo that filter. Why first order: linear
     in the speed, each coefficient is interpolated between two trained speeds, where a
     higher-order polynomial of the pooled speeds swings (docs/model.md, *One model across the map*).
+    Why the square of the speed: the reciprocating masses' torque at a crank angle is
+    ``m (s'^2 alpha + s' s'' omega^2)``, so at a given load the acceleration moves with
+    ``omega^2``, and a line in it carries between two trained speeds where a line in ``omega``
+    does not.
 
     Parameters
     ----------
     lags_deg : tuple of float
         Lags of the extra acceleration columns, deg (rounded to whole samples of
         ``step_deg``, at least one sample; duplicates dropped).
+    speed_power : int
+        The speed column is ``omega ** speed_power`` (2; a model file without the key: 1, as
+        written before).
     Others as :class:`InverseModel`.
     """
 
@@ -687,6 +694,7 @@ class LaggedInverse(InverseModel):
     driveline_zeta: float = 0.0
     driveline_inertia_ratio: float = 0.0
     coupling: tuple = ()  # a nonlinear coupling (model/coupling.py FIELDS order); () = none
+    speed_power: int = 2
 
     @staticmethod
     def _samples(lags_deg: tuple, step_deg: float) -> tuple[int, ...]:
@@ -711,7 +719,11 @@ class LaggedInverse(InverseModel):
             w = rows[:, self.omega_index]
             alpha = np.concatenate([w[:1] * 0.0, w[1:] * (w[1:] - w[:-1]) / step])
         n = rows.shape[0]
-        cols = [] if self.omega_index is None else [rows[h:, self.omega_index]]
+        if self.omega_index is None:
+            cols = []
+        else:
+            w = rows[h:, self.omega_index]
+            cols = [w * w if self.speed_power == 2 else w]
         cols += [alpha[h:], (alpha[h:] - alpha[h - 1:n - 1]) / step]
         cols += [alpha[h - lag:n - lag] for lag in self.lag_samples()]
         return np.stack(cols, axis=1)
@@ -760,8 +772,9 @@ class LaggedInverse(InverseModel):
         return self._variables(rows, history), carry, rows
 
     def to_dict(self) -> dict[str, Any]:
-        """As :meth:`InverseModel.to_dict`, with ``lags_deg`` and the driveline mode (0 Hz: none)."""
+        """As :meth:`InverseModel.to_dict`, with ``lags_deg``, ``speed_power`` and the driveline mode (0 Hz: none)."""
         return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg],
+                "speed_power": int(self.speed_power),
                 "driveline_hz": float(self.driveline_hz), "driveline_zeta": float(self.driveline_zeta),
                 "driveline_inertia_ratio": float(self.driveline_inertia_ratio),
                 **({"coupling": [float(v) for v in self.coupling]} if self.coupling else {})}
@@ -772,6 +785,8 @@ class LaggedInverse(InverseModel):
         if bad or not float(self.step_deg) > 0.0:
             raise ValueError(f"lags_deg {list(self.lags_deg)} must lie in (0, 360] deg and step_deg "
                              f"{self.step_deg} be > 0")
+        if self.speed_power not in (1, 2):
+            raise ValueError(f"LaggedInverse: speed_power {self.speed_power!r} must be 1 (omega) or 2 (omega^2)")
         hz, zeta, ratio = float(self.driveline_hz), float(self.driveline_zeta), float(self.driveline_inertia_ratio)
         if hz != 0.0 and not (hz > 0.0 and 0.0 <= zeta < 1.0 and ratio >= 0.0):
             raise ValueError(f"LaggedInverse: driveline_hz {hz}, driveline_zeta {zeta}, driveline_inertia_ratio "
@@ -794,7 +809,8 @@ class LaggedInverse(InverseModel):
 
     @classmethod
     def _extra_fields(cls, data: dict) -> dict:
-        """``lags_deg`` and the driveline options (files without them: none, as before)."""
-        return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]),
+        """``lags_deg``, ``speed_power`` and the driveline options (files without them: a speed column in
+        ``omega`` and no driveline, as written before)."""
+        return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]), "speed_power": int(data.get("speed_power", 1)),
                 **{k: float(data.get(k, 0.0)) for k in ("driveline_hz", "driveline_zeta", "driveline_inertia_ratio")},
                 "coupling": tuple(float(v) for v in data.get("coupling", ()))}

@@ -56,7 +56,7 @@ def test_lagged_inverse_recovers_an_exactly_linear_system():
     d_val, _ = _linear_truth(u_val, coef)
     d_te, _ = _linear_truth(u_te, coef)
     # clip wide: a test sample may lie a little outside its window's training range
-    est = LaggedInverse(omega_index=1, alpha_index=0, lags_deg=LAGS, ridges=(0.0,), clip=50.0).fit(
+    est = LaggedInverse(omega_index=1, alpha_index=0, lags_deg=LAGS, ridges=(0.0,), clip=50.0, speed_power=1).fit(
         u_tr, d_tr, u_val, d_val)
     assert est.lag_samples() == (3, 6, 10, 15, 20)
     # closed-form reference: per cycle position, numpy's least squares on the raw variables
@@ -67,9 +67,40 @@ def test_lagged_inverse_recovers_an_exactly_linear_system():
     p = est.predict(u_te)
     assert np.max(np.abs(p - d_te)) < 1e-7 * np.max(np.abs(d_te))
     # without the lags the same system is not linear in the remaining columns: far worse
-    short = LaggedInverse(omega_index=1, alpha_index=0, lags_deg=(), ridges=(0.0,), clip=50.0).fit(
+    short = LaggedInverse(omega_index=1, alpha_index=0, lags_deg=(), ridges=(0.0,), clip=50.0, speed_power=1).fit(
         u_tr, d_tr, u_val, d_val)
     assert np.sqrt(np.mean((short.predict(u_te) - d_te) ** 2)) > 1e3 * np.sqrt(np.mean((p - d_te) ** 2))
+
+
+def test_the_speed_column_squared_carries_an_omega_squared_term_between_two_trained_speeds():
+    """The reciprocating masses' torque goes with omega^2: a system with such a term, trained at two
+    speeds, is exact at a third with the squared column (the default) and not with omega itself."""
+    rng = np.random.default_rng(11)
+    coef = rng.standard_normal((SPC, 4 + len(LAGS))) * np.array([20, 0.1, 2e-3, 1e-4, 1e-3, 1e-3, 5e-4, 5e-4, 2e-4])
+    u_tr = np.concatenate([_record(6, rng, 105.0), _record(6, rng, 210.0)])
+    u_val, u_te = _record(3, rng, 150.0), _record(3, rng, 160.0)
+
+    def truth(u):
+        sq = u.copy()
+        sq[..., 1] = u[..., 1] ** 2 / 200.0  # the speed enters squared (rad^2/s^2, scaled to O(omega))
+        return _linear_truth(sq, coef)[0]
+
+    d_tr, d_val, d_te = truth(u_tr), truth(u_val), truth(u_te)
+    kw = dict(omega_index=1, alpha_index=0, lags_deg=LAGS, ridges=(0.0,), clip=50.0)
+    squared = LaggedInverse(**kw).fit(u_tr, d_tr, u_val, d_val)
+    linear = LaggedInverse(**kw, speed_power=1).fit(u_tr, d_tr, u_val, d_val)
+    assert squared.speed_power == 2
+    err_sq = np.sqrt(np.mean((squared.predict(u_te) - d_te) ** 2))
+    err_lin = np.sqrt(np.mean((linear.predict(u_te) - d_te) ** 2))
+    assert err_sq < 1e-6 * np.max(np.abs(d_te)) and err_lin > 1e3 * err_sq
+    # a file written before the key (speed in omega) loads as it was written; the key round-trips
+    doc = linear.to_dict()
+    del doc["speed_power"]
+    assert LaggedInverse.from_dict(doc).speed_power == 1
+    assert np.array_equal(LaggedInverse.from_dict(doc).predict(u_te), linear.predict(u_te))
+    assert LaggedInverse.from_dict(squared.to_dict()).speed_power == 2
+    with pytest.raises(ValueError, match="speed_power"):
+        LaggedInverse(speed_power=3)
 
 
 def test_lags_outside_a_cycle_are_refused():
