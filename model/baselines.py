@@ -811,6 +811,7 @@ class LaggedInverse(InverseModel):
     def _extra_fields(cls, data: dict) -> dict:
         """``lags_deg``, ``speed_power`` and the driveline options (files without them: a speed column in
         ``omega`` and no driveline, as written before)."""
-        return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]), "speed_power": int(data.get("speed_power", 1)),
+        return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]),
+                "speed_power": int(data.get("speed_power", 1)),
                 **{k: float(data.get(k, 0.0)) for k in ("driveline_hz", "driveline_zeta", "driveline_inertia_ratio")},
                 "coupling": tuple(float(v) for v in data.get("coupling", ()))}
