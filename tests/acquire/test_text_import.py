@@ -207,11 +207,7 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
         "huge.csv": ("".join(r if i != 20 else "1e308," + r.split(",")[1] for i, r in enumerate(rows.splitlines(True))),
                      r"huge\.csv: line 22: time column 'Time \[s\]' steps by 1e\+308 s, not 0\.0001 s"),
     }
-    for name, (body, msg) in cases.items():
-        p = tmp_path / name
-        p.write_text("Time [s],Pressure [V]\n" + body)
-        with pytest.raises(SourceError, match=msg):
-            list(CsvSource(p, m).blocks())
+    _each_refused(tmp_path, m, "Time [s],Pressure [V]\n", cases)
     p = tmp_path / "names.csv"
     p.write_text("Time [s],P [V]\n" + rows)
     with pytest.raises(SourceError, match=r"mapped column 'Pressure \[V\]' \(analog.channels.p_cyl1\) is not in the "
@@ -240,6 +236,17 @@ def test_a_number_outside_the_documented_format_is_refused(tmp_path, cell, chunk
     with pytest.raises(SourceError, match=rf"n\.csv: line 32, column 'p': '{cell}' is not a number"):
         TextTable(path, chunk_bytes=chunk_bytes).read(["t", "p"])
 
+
+def _each_refused(tmp_path, mapping, header, cases):
+    """Every file ``header + body`` of ``cases`` (name -> (body, message pattern)) is refused on reading
+    with a SourceError matching its message."""
+    for name, (body, msg) in cases.items():
+        p = tmp_path / name
+        p.write_text(header + body)
+        with pytest.raises(SourceError, match=msg):
+            list(CsvSource(p, mapping).blocks())
+
+
 @pytest.mark.parametrize("chunk_bytes", [None, 4096])
 def test_a_file_cut_inside_its_last_line_is_refused_as_truncated(tmp_path, chunk_bytes):
     """A file whose last line has no line end and too few fields (or a last field cut to a non-number)
@@ -259,11 +266,7 @@ def test_a_file_cut_inside_its_last_line_is_refused_as_truncated(tmp_path, chunk
         "short.csv": (rows + "0.0600,0.12\n", r"short\.csv: line 602 has 2 fields, but the header row declares 3 "
                                              r".*; correct or delete that line"),
     }
-    for name, (body, msg) in cases.items():
-        p = tmp_path / name
-        p.write_text("t,p1,p2\n" + body)
-        with pytest.raises(SourceError, match=msg):
-            list(CsvSource(p, m).blocks())
+    _each_refused(tmp_path, m, "t,p1,p2\n", cases)
     whole = tmp_path / "whole.csv"
     whole.write_text("t,p1,p2\n" + rows + "0.0600,0.12000,0.5")
     assert sum(len(b) for b in CsvSource(whole, m).blocks()) == 601
