@@ -323,11 +323,26 @@ def test_the_cycles_figure_shows_the_error_bar_predict_wrote(files, tmp_path, ke
     method = pr.metadata["prediction"]["method"]  # the default model predict wrote
     sigma = json.loads(model.read_text())["provenance"]["uncertainty"]["methods"][method]
     assert sigma["cycles"] == 5 and pr.metadata["prediction"]["band"]["cycles"] == 5
-    # at least 2 sigma of the validation cycles; more on a cycle where a network departs further from
-    # its prior than on them (model.uncertainty.gap_sigma), so exactly that on most
-    for band, base in ((pr.bands["pmax_bar"], 2 * sigma["pmax_pct"] / 100 * pr.figures["pmax_bar"]),
-                       (pr.bands["theta_pmax_deg"], np.full(pr.bands["theta_pmax_deg"].shape, 2 * sigma["theta_deg"]))):
-        assert np.all(band >= base * (1 - 1e-9)) and np.mean(np.isclose(band, base, rtol=1e-9)) > 0.5
+    # 2 sigma of the validation cycles, exactly where the network departs from its prior no further than
+    # on them, and more where it does (its gap term, model.uncertainty.gap_sigma)
+    from crankpress.model import uncertainty as U
+    from crankpress.model.estimator import key_of
+    from crankpress.model.multi import cycle_speed_rpm, recording_load_nm
+    from crankpress.model.workflow import evaluate, load_bundle
+    from crankpress.process.dataset import load_cycles
+
+    bundle, cs = load_bundle(model), load_cycles(files["processed4" if key.endswith("4") else "processed"])
+    k = key_of(method)
+    gap = U.prior_gap(bundle, k, cs, evaluate(bundle, cs)[1][k])
+    cal = U.sigma_of(bundle.provenance, method)
+    net = None if gap is None else U.gap_sigma(cal, gap, cycle_speed_rpm(cs), recording_load_nm(cs))
+    rows = np.searchsorted(cs.cycles, pr.cycles)
+    for fig, band, base in (("pmax_pct", pr.bands["pmax_bar"], 2 * sigma["pmax_pct"] / 100 * pr.figures["pmax_bar"]),
+                            ("theta_deg", pr.bands["theta_pmax_deg"],
+                             np.full(pr.bands["theta_pmax_deg"].shape, 2 * sigma["theta_deg"]))):
+        none = np.ones(band.shape, bool) if net is None else net[fig][rows] == 0.0
+        assert none.any() and np.allclose(band[none], base[none], rtol=1e-9, atol=0)
+        assert np.all(band[~none] > base[~none])
     assert np.all(pr.bands["pmax_bar"] > 0)
     svg = tmp_path / "cycles.svg"
     assert main(["plot", str(files[key]), "--what", "cycles", "-o", str(svg)]) == 0
