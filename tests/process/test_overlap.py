@@ -134,6 +134,7 @@ def test_writer_thread_failure_is_raised_and_leaves_no_file(raw, tmp_path, monke
 
 
 def test_ctrl_c_in_the_processing_stops_both_threads_and_removes_the_file(raw, tmp_path):
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, ())  # not held by an earlier test's import
     seen = [0]
 
     def interrupt(block):

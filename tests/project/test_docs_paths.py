@@ -44,6 +44,11 @@ def _exists(path: str) -> bool:
 def _resolves(name: str) -> bool:
     if name.startswith(NOT_MODULES):
         return True
+    if name.startswith("crankpress.__main__"):  # importing it holds SIGINT for the rest of this process
+        attr = name[len("crankpress.__main__"):].lstrip(".").split(".")[0]
+        source = (ROOT / "core" / "__main__.py").read_text()
+        return not attr or re.search(rf"^\s*(def|class)\s+{re.escape(attr)}\b|^{re.escape(attr)}\s*[:=]",
+                                     source, re.M) is not None
     parts = name.split(".")
     for i in range(len(parts), 0, -1):
         module = ".".join(parts[:i])
