@@ -133,8 +133,17 @@ def test_writer_thread_failure_is_raised_and_leaves_no_file(raw, tmp_path, monke
     assert errors == ["[Errno 28] No space left on device"] * 2
 
 
-def test_ctrl_c_in_the_processing_stops_both_threads_and_removes_the_file(raw, tmp_path):
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler for the test (a run started in the background by a shell without job
+    control inherits SIGINT ignored, and Python then keeps it ignored), put back after."""
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, ())  # not held by an earlier test's import
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_in_the_processing_stops_both_threads_and_removes_the_file(raw, tmp_path, python_sigint):
     seen = [0]
 
     def interrupt(block):
