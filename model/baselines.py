@@ -393,12 +393,17 @@ class InverseModel:
     def _n_window(self, window_deg: float) -> int:
         return max(1, int(round(window_deg / self.step_deg)))
 
+    def _angle_columns(self, pos: np.ndarray, n_w: int) -> list[np.ndarray]:
+        """The angle terms of a window of ``n_w`` samples at positions ``pos`` within it: the constant,
+        then Chebyshev terms of the position mapped to [-1, 1]."""
+        x_th = (2.0 * pos + 1.0) / n_w - 1.0
+        return [np.ones(pos.shape[0])] + chebyshev_columns(x_th, min(self.angle_order, n_w - 1))
+
     def _features(self, v: np.ndarray, idx: np.ndarray, order: int, n_w: int, centre: np.ndarray,
                   half: np.ndarray) -> list[np.ndarray]:
         """Feature columns at cycle positions ``idx`` of variables ``v`` (n, n_vars)."""
         win = idx // n_w
-        x_th = (2.0 * (idx % n_w) + 1.0) / n_w - 1.0
-        cols = [np.ones(idx.shape[0])] + chebyshev_columns(x_th, min(self.angle_order, n_w - 1))
+        cols = self._angle_columns(idx % n_w, n_w)
         x = np.clip((v - centre[win]) / half[win], -self.clip, self.clip)
         for j in range(v.shape[1]):
             cols += chebyshev_columns(x[:, j], order)
@@ -552,9 +557,8 @@ class InverseModel:
         if off.shape != (self.samples_per_cycle,):
             raise ValueError(f"offset of shape {off.shape}; the model's cycle has {self.samples_per_cycle} samples")
         n_w = self._n_window(self.window_deg)
-        n_angle = 1 + min(self.angle_order, n_w - 1)
-        x_th = (2.0 * np.arange(n_w) + 1.0) / n_w - 1.0
-        basis = np.stack([np.ones(n_w), *chebyshev_columns(x_th, n_angle - 1)], axis=1)
+        basis = np.stack(self._angle_columns(np.arange(n_w), n_w), axis=1)
+        n_angle = basis.shape[1]
         coef = np.array(self.coef, dtype=np.float64)
         for w in range(coef.shape[0]):
             part = off[w * n_w:(w + 1) * n_w]
