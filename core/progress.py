@@ -85,12 +85,16 @@ def track_data(blocks: Iterable[T], progress: Any, every_s: float = 0.1) -> Iter
 def starting(line: str, compiles: bool = True) -> None:
     """Print ``line`` at once (flushed, on stdout): what the command is about to do, before the
     imports and the first kernels that make its start slow; with ``compiles`` (a command that
-    runs numba kernels), arm :func:`announce_compiling`. A long line is wrapped
+    runs numba kernels), arm :func:`announce_compiling` and start numba without importing
+    scipy.linalg (:func:`crankpress.numba_start.defer_blas_probe`). A long line is wrapped
     (:func:`crankpress.wording.fit`)."""
     from .wording import fit
 
     print(fit(line), flush=True)
     if compiles:
+        from .numba_start import defer_blas_probe
+
+        defer_blas_probe()
         announce_compiling()
 
 

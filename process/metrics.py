@@ -360,12 +360,18 @@ def _orthonormal_powers(length, degree):
     half = 0.5 * (length - 1)
     x = (np.arange(length) - half) / half
     q = np.empty((degree + 1, length))
-    for k in range(degree + 1):
+    for k in range(degree + 1):  # (dot products written out: numba's np.dot imports scipy.linalg for BLAS)
         w = x ** k
         for _ in range(2):
             for r in range(k):
-                w = w - np.dot(q[r], w) * q[r]
-        q[k] = w / np.sqrt(np.dot(w, w))
+                d = 0.0
+                for j in range(length):
+                    d += q[r, j] * w[j]
+                w = w - d * q[r]
+        d = 0.0
+        for j in range(length):
+            d += w[j] * w[j]
+        q[k] = w / np.sqrt(d)
     return q
 
 

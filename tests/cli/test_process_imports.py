@@ -2,8 +2,8 @@
 modules (process/design_cache.py): a fresh interpreter runs the command and lists ``sys.modules``.
 The first run (an empty cache) designs with scipy and fills the cache; both runs write the same bytes.
 
-numba itself imports the ``scipy`` package and ``scipy.linalg`` (its BLAS check when it loads a
-cached kernel), so the check names the scipy modules crankpress used to import.
+numba itself imports the ``scipy`` package; ``scipy.linalg`` (0.13-0.2 s) stays out too: numba's BLAS
+probe is passed at start-up (core/numba_start.py) and no kernel of the chain calls BLAS or LAPACK.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def test_process_with_its_designs_cached_imports_no_scipy_module(recordings, tmp
     second = process_modules([*argv, "-o", str(tmp_path / "second.mcap")], cache)
     assert "crankpress.process.pipeline" in second  # the chain ran
     assert scipy_design_modules(second) == []
+    assert sorted(m for m in second if m == "scipy.linalg" or m.startswith("scipy.linalg.")) == []
     assert (tmp_path / "first.mcap").read_bytes() == (tmp_path / "second.mcap").read_bytes()
 
 

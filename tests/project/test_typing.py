@@ -31,6 +31,7 @@ ANNOTATED_MODULES = [
     "crankpress.conventions",
     "crankpress.documents",
     "crankpress.number_format",
+    "crankpress.numba_start",
     "crankpress.wording",
     "crankpress.progress",
     "crankpress.cli.warm",
