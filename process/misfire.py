@@ -47,6 +47,7 @@ import numpy as np
 
 from ..conventions import CYCLE_DEG
 from ..recording import blocks as B
+from .metrics import _solve_small
 from .state import evolve
 
 
@@ -271,34 +272,10 @@ def _add_firings(state: MisfireState, firings: list, speeds: np.ndarray, t_tdc: 
 @numba.njit(cache=True, nogil=True)
 def _solve_ridged(gram, moment):
     """``coef`` of ``(gram + ridge I) coef = moment`` (``gram`` (p, p), ``moment`` (p,)), the ridge
-    as in :func:`_solve`: Gaussian elimination with partial pivoting, written out because numba's
-    ``np.linalg.solve`` calls LAPACK through ``scipy.linalg``, whose import on the first call was
-    0.2 s of every ``process`` run."""
+    as in :func:`_solve`, by the metrics' small elimination (numba's ``np.linalg.solve`` calls
+    LAPACK through ``scipy.linalg``, whose import on the first call was 0.2 s of every ``process``)."""
     p = gram.shape[0]
-    a = gram + (1e-9 * (np.trace(gram) / p + 1e-30)) * np.eye(p)
-    x = moment.copy()
-    for k in range(p):
-        piv = k
-        for i in range(k + 1, p):
-            if abs(a[i, k]) > abs(a[piv, k]):
-                piv = i
-        if a[piv, k] == 0.0:
-            raise np.linalg.LinAlgError("the misfire predictor's normal equations are singular")
-        if piv != k:
-            for j in range(p):
-                a[k, j], a[piv, j] = a[piv, j], a[k, j]
-            x[k], x[piv] = x[piv], x[k]
-        for i in range(k + 1, p):
-            f = a[i, k] / a[k, k]
-            for j in range(k + 1, p):
-                a[i, j] -= f * a[k, j]
-            x[i] -= f * x[k]
-    for k in range(p - 1, -1, -1):
-        s = x[k]
-        for j in range(k + 1, p):
-            s -= a[k, j] * x[j]
-        x[k] = s / a[k, k]
-    return x
+    return _solve_small(gram + (1e-9 * (np.trace(gram) / p + 1e-30)) * np.eye(p), moment.copy())
 
 
 @numba.njit(cache=True, nogil=True)
