@@ -128,6 +128,21 @@ def cycle_start_deg(firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> float:
     return float(firing_tdc[0]) - 0.5 * CYCLE_DEG / len(firing_tdc)
 
 
+def owner_window_deg(firing_tdc: Sequence[float] = FIRING_TDC_DEG) -> float:
+    """Width of the window centred on each firing TDC that the cylinder owns in the merged trace, deg.
+
+    The merged trace gives every angle to the cylinder whose firing TDC is nearest, so a window
+    centred on a firing TDC stays in that cylinder's own pressure only up to half the firing interval
+    on either side: the window is the smallest firing interval of the engine (cyclic, over 720 deg).
+    ``720 / n`` for evenly firing cylinders; 270 for a V-twin firing at 0 and 270 deg (270 / 450),
+    90 for a V6 at 90 / 150; 720 for one cylinder.
+    """
+    t = sorted(float(v) % CYCLE_DEG for v in firing_tdc)
+    if len(t) < 2:
+        return CYCLE_DEG
+    return min(b - a for a, b in zip(t, t[1:] + [t[0] + CYCLE_DEG]))
+
+
 def ns_from_s(time_s: float) -> int:
     """MCAP log_time (integer ns) from seconds since the start trigger."""
     return int(round(time_s * NS_PER_S))

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..conventions import owner_window_deg
 from ..engine_description import EngineDescription
 from ..recording import blocks as B
 from .metrics import COMBUSTION_FIELDS, FigureStatistics, figure_statistics
@@ -92,7 +93,14 @@ class CycleSet:
 
     @property
     def owner_window_deg(self) -> float:
-        """Width of each cylinder's window of the merged trace with every cylinder indicated, deg."""
+        """Width of the window centred on each cylinder's firing TDC that lies in its own pressure in the
+        merged trace (with every cylinder indicated), deg: the smallest firing interval
+        (:func:`crankpress.conventions.owner_window_deg`; 720 / n for evenly firing cylinders)."""
+        return owner_window_deg(self.engine_firing_tdc_deg)
+
+    @property
+    def mean_firing_interval_deg(self) -> float:
+        """``720 / n``, deg: the period of the phase inputs (:meth:`firing_phase_sin`)."""
         return 720.0 / len(self.engine_firing_tdc_deg)
 
     def __len__(self) -> int:
@@ -118,7 +126,8 @@ class CycleSet:
 
     def firing_local_deg(self) -> np.ndarray:
         """Crank angle of every sample from the nearest firing TDC of any cylinder of the engine,
-        deg, in ``[-w/2, w/2)`` with ``w`` = :attr:`owner_window_deg`; shape (n, N). Where in
+        deg, in ``[-w/2, w/2)`` with ``w`` = :attr:`mean_firing_interval_deg` when the cylinders fire
+        evenly (within half the longer interval around a firing TDC otherwise); shape (n, N). Where in
         its firing interval a sample lies: known from the encoder, independent of the pressure."""
         tdc = np.asarray(self.engine_firing_tdc_deg, dtype=np.float64)
         d = (self.theta_deg[..., None] - tdc + 360.0) % 720.0 - 360.0  # (n, N, n_cyl) in [-360, 360)
@@ -126,12 +135,13 @@ class CycleSet:
 
     def firing_phase_sin(self) -> np.ndarray:
         """``sin(2 pi local / w)`` of :meth:`firing_local_deg`, (n, N): a network input that says
-        where in the firing interval a sample lies (0 at each firing TDC, periodic in w)."""
-        return np.sin(2.0 * np.pi * self.firing_local_deg() / self.owner_window_deg)
+        where in the firing interval a sample lies (0 at each firing TDC, periodic in
+        w = :attr:`mean_firing_interval_deg`)."""
+        return np.sin(2.0 * np.pi * self.firing_local_deg() / self.mean_firing_interval_deg)
 
     def firing_phase_cos(self) -> np.ndarray:
         """``cos(2 pi local / w)`` of :meth:`firing_local_deg`, (n, N): 1 at each firing TDC."""
-        return np.cos(2.0 * np.pi * self.firing_local_deg() / self.owner_window_deg)
+        return np.cos(2.0 * np.pi * self.firing_local_deg() / self.mean_firing_interval_deg)
 
     def synthesised_alpha_rad_s2(self, inertia_kg_m2: float | None = None) -> np.ndarray:
         """Crank acceleration synthesised from the measured pressures (docs/method.md 5), (n, N),

@@ -331,7 +331,8 @@ def test_four_cylinders_firing_1_3_4_2():
                                        (2, (0.0, 270.0))])
 def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
     """The phase inputs (model input names phase_sin / phase_cos): angle from the nearest firing
-    TDC of any cylinder, against a brute-force loop over the samples; the window is 720 / n."""
+    TDC of any cylinder, against a brute-force loop over the samples; their period is 720 / n (the
+    owner window of the scores is the smallest firing interval: 270 deg on the V-twin)."""
     from crankpress.model.workflow import input_arrays
     from crankpress.process.dataset import CycleSet
 
@@ -345,7 +346,8 @@ def test_firing_phase_inputs_follow_the_engines_firing_tdcs(n_cyl, tdc):
         expect = min((((th - t + 360.0) % 720.0) - 360.0 for t in tdc), key=abs)
         assert local[i, j * 97] == pytest.approx(expect, abs=1e-9), th
     w = 720.0 / n_cyl
-    assert cs.owner_window_deg == w
+    assert cs.mean_firing_interval_deg == w
+    assert cs.owner_window_deg == (270.0 if tdc == (0.0, 270.0) else w)
     u = input_arrays(cs, ("phase_sin", "phase_cos"))
     np.testing.assert_allclose(u[..., 0], np.sin(2 * np.pi * local / w), atol=1e-12)
     np.testing.assert_allclose(u[..., 1], np.cos(2 * np.pi * local / w), atol=1e-12)
