@@ -1,7 +1,8 @@
 """Misfire from crank kinematics alone: the on-board-diagnostics method, per firing.
 
 Each firing of cylinder ``c`` at ``theta_f`` (its firing TDC in the convention frame) owns the
-firing interval ``[theta_f, theta_f + 720 / n_cylinders)``, cut into :attr:`MisfireConfig.sub_windows`
+firing interval from ``theta_f`` to the next firing TDC (``720 / n_cylinders`` when the cylinders fire
+evenly; 270 and 450 deg on a V-twin at 0 / 270 deg), cut into :attr:`MisfireConfig.sub_windows`
 equal sub-windows; the mean crank speed over each (the angle over the time the kinematics grid
 took for it, the classic segment time) is one sample of a speed series with ``sub_windows``
 samples per firing. Processing, sample by sample:
@@ -95,6 +96,7 @@ class MisfireConfig:
 
     @property
     def interval_deg(self) -> float:
+        """The mean firing interval, ``720 / n``, deg (each firing's own: :func:`_firings`)."""
         return CYCLE_DEG / self.n_cylinders
 
     @property
@@ -153,6 +155,15 @@ def _firings(cfg: MisfireConfig) -> tuple[tuple, tuple]:
     return tuple(int(c) + 1 for c in order), tuple(float(a) for a in np.mod(tdc[order], CYCLE_DEG))
 
 
+@functools.lru_cache(maxsize=64)
+def _intervals_deg(cfg: MisfireConfig) -> np.ndarray:
+    """The firing interval of each firing of :func:`_firings` (its TDC to the next firing TDC), deg."""
+    tdc = np.asarray(_firings(cfg)[1], dtype=np.float64)
+    gaps = np.diff(np.append(tdc, tdc[0] + CYCLE_DEG))
+    gaps.setflags(write=False)
+    return gaps
+
+
 def _firing_angle_deg(cfg: MisfireConfig, j: int) -> tuple[int, int, float]:
     """Cylinder, cycle and firing TDC (deg) of firing ``j``."""
     cyl, tdc = _firings(cfg)
@@ -195,11 +206,14 @@ def misfire_step(state: MisfireState, block: B.Kinematics) -> tuple[MisfireState
     cyl_order, tdc_in_cycle = _firings(cfg)
     n_cyl = cfg.n_cylinders
     j0 = state.next_firing
-    # every firing whose window ends inside the buffer (the firing angles rise with j)
-    last_deg = float(state.theta_deg[-1]) - cfg.window_offset_deg - cfg.interval_deg
+    # every firing whose window ends inside the buffer (the firing angles, and where their windows end,
+    # rise with j)
+    gaps = _intervals_deg(cfg)
+    last_deg = float(state.theta_deg[-1]) - cfg.window_offset_deg
     js = np.arange(j0, j0 + n_cyl * (int((last_deg - _firing_angle_deg(cfg, j0)[2]) // CYCLE_DEG) + 2))
     ang_deg = CYCLE_DEG * (js // n_cyl) + np.asarray(tdc_in_cycle)[js % n_cyl]
-    js, ang_deg = js[ang_deg <= last_deg], ang_deg[ang_deg <= last_deg]
+    inside = ang_deg + gaps[js % n_cyl] <= last_deg
+    js, ang_deg = js[inside], ang_deg[inside]
     j = j0 + js.shape[0]
     keep = max(int(np.searchsorted(state.theta_deg, _firing_angle_deg(cfg, j)[2], side="right")) - 2, 0)
     if js.shape[0]:
@@ -207,7 +221,7 @@ def misfire_step(state: MisfireState, block: B.Kinematics) -> tuple[MisfireState
         own_tdc = np.asarray(cfg.firing_tdc_deg)[cyl - 1]
         cycle = np.floor((ang_deg - own_tdc + 360.0) / CYCLE_DEG).astype(np.int64)
         edges = (ang_deg[:, None] + cfg.window_offset_deg
-                 + np.arange(cfg.sub_windows + 1) * (cfg.interval_deg / cfg.sub_windows))
+                 + np.arange(cfg.sub_windows + 1) * (gaps[js % n_cyl] / cfg.sub_windows)[:, None])
         times = np.interp(edges.ravel(), state.theta_deg, state.t_s).reshape(edges.shape)
         speeds = np.radians(np.diff(edges, axis=1)) / np.diff(times, axis=1)
         t_tdc = np.interp(ang_deg, state.theta_deg, state.t_s)

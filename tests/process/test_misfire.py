@@ -128,3 +128,32 @@ def test_no_false_alarm_on_a_recording_without_misfires():
     rated = [c for c in checks if c.misfire != B.MisfireClass.UNRATED]
     assert len(rated) > 400 and not [c for c in rated if c.misfire == B.MisfireClass.MISFIRE]
     assert 0.7 < np.std([c.roughness for c in rated]) < 1.5  # the roughness is in units of the fired scatter
+
+
+def test_an_unevenly_firing_v_twin_rates_each_firing_over_its_own_interval():
+    """A V-twin at 0 / 270 deg fires 270 then 450 deg apart. Over 720 / n = 360 deg from each firing TDC,
+    cylinder 2's window (270 .. 630) left out its last 90 deg of slowing and cylinder 1's (0 .. 360) held
+    the start of cylinder 2's: 35 of 37 misfires found here (33 of 39 with seed 6), and 5 false alarms
+    in 100 cycles at 3 % random misfires (`crankpress process`), none on an even twin. Over each firing's
+    own interval to the next firing TDC: 37 of 37. Left: a cylinder-1 firing right after a cylinder-2
+    misfire can still read as one (2 here; the statistics after a misfire are kept by distance, not
+    by the cylinder that misfired, and the two differ when the intervals do)."""
+    from crankpress.acquire.sim.config import SimConfig
+
+    cfg = SimConfig().replace(engine={"n_cylinders": 2, "firing_tdc_deg": (0.0, 270.0)},
+                              adc={"channels": ("p_cyl1", "p_cyl2", "p_man")},
+                              combustion={"misfire_probability": 0.02, "misfire_every": 7})
+    bed = SimTestBed(cfg, speed_rpm=1500, load_nm=15, cycles=200, seed=5)
+    raw = list(bed.blocks())
+    truth = {(int(k), int(c)) for k, c in bed.metadata()["test_point"]["misfires"]}
+    adc = next(b for b in raw if isinstance(b, B.AnalogBlock))
+    info = RecordingInfo.from_metadata(bed.metadata(), ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"],
+                                       analog_channels=[c.name for c in adc.channels], path="sim V-twin")
+    derived = run(raw, PipelineConfig.for_recording(info))
+    rated = [b for b in derived if isinstance(b, B.MisfireCheck) and b.misfire != B.MisfireClass.UNRATED]
+    assert len(rated) > 380
+    found = {(c.cycle, c.cylinder) for c in rated if c.misfire == B.MisfireClass.MISFIRE}
+    misfired = [c for c in rated if (c.cycle, c.cylinder) in truth]
+    assert len(misfired) >= 25
+    assert sum((c.cycle, c.cylinder) in found for c in misfired) / len(misfired) >= 0.97
+    assert sum((c.cycle, c.cylinder) in found for c in rated if (c.cycle, c.cylinder) not in truth) <= 2
