@@ -459,6 +459,7 @@ def read_predicted(rec: Recording, path: Path) -> Predicted:
     """The :class:`Predicted` arrays of ``rec`` (a ``crankpress predict`` output)."""
     import numpy as np
 
+    from ..conventions import owner_window_deg
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
     from ..viz.plot import CYCLE_FIGURES
@@ -489,7 +490,7 @@ def read_predicted(rec: Recording, path: Path) -> Predicted:
     return Predicted(cycles, np.array([pred[int(k)].theta0_deg for k in cycles]), pred[int(cycles[0])].step_deg,
                      np.stack([meas[int(k)].pressure_bar for k in cycles]),
                      np.stack([pred[int(k)].pressure_bar for k in cycles]), figures, bands, cylinders,
-                     tuple(float(tdc_all[c - 1]) for c in cylinders), 720.0 / len(tdc_all), model or "model",
+                     tuple(float(tdc_all[c - 1]) for c in cylinders), owner_window_deg(tdc_all), model or "model",
                      info.metadata)
 
 
