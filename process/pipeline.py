@@ -195,6 +195,8 @@ class PipelineConfig:
         engine : EngineDescription, optional
             Overrides the recording's engine.
         calibration : EncoderCalibration or ToothCalibration, optional
+            Without one, an encoder recording's marks are taken as exactly ``360 / ppr`` deg apart,
+            ``ppr`` its ``sensors.encoder.ppr`` (360 when it does not say).
         **overrides
             Further :class:`PipelineConfig` fields (``step_deg``, ``pegging_method``,
             ``polytropic_n``, ``tdc_offset_deg`` ...); they win over the above.
@@ -209,6 +211,13 @@ class PipelineConfig:
 
         desc = engine if engine is not None else info.engine
         kind = overrides.pop("kind", None) or info.chain
+        if kind == "encoder" and calibration is None:  # uncalibrated: the marks of the recording's encoder
+            from .calibration import encoder_ppr
+
+            ppr = encoder_ppr(info.metadata)
+            if ppr is not None and ppr != 360:  # 360: None, the chain's nominal table (pipeline_init)
+                calibration = EncoderCalibration(np.arange(ppr) * (360.0 / ppr),
+                                                 source=f"none (nominal {360.0 / ppr:g} deg marks)")
         peg = desc.pegging or {}
         method = overrides.pop("pegging_method", "auto")
         if method == "auto" and peg.get("method"):

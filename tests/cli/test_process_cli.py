@@ -148,3 +148,23 @@ def test_coalescing_keeps_gaps_and_output(files):
     runs = [b for b in coalesce(holed, 1.0) if isinstance(b, (AnalogBlock, AnalogRun))]
     ends = [b.first_sample + len(b) for b in runs]
     assert raw[lost].first_sample in ends  # the run before the hole ends where the lost block began
+
+
+def test_uncalibrated_encoder_of_720_marks(tmp_path, capsys):
+    """An encoder of 720 marks processed without --encoder: the marks are taken 0.5 deg apart (the
+    recording's sensors.encoder.ppr), not 1 deg, so no revolution is excluded and Pmax matches the
+    truth; the provenance says which nominal table was used."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.config import SimConfig
+
+    raw, out = tmp_path / "ppr720.mcap", tmp_path / "ppr720_processed.mcap"
+    record(SimTestBed(SimConfig().replace(encoder={"ppr": 720}), cycles=8), raw, progress=False)
+    assert main(["process", "-q", str(raw), "-o", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "revolutions excluded" not in printed.out + printed.err
+    assert open_recording(out).metadata["provenance"]["encoder_calibration"] == "none (nominal 0.5 deg marks)"
+    cs = load_cycles(out)
+    truth = {(c.cycle, c.cylinder): c.pmax_bar for c in open_recording(raw).blocks("/truth/cycles")}
+    errs = [abs(cs.metrics["pmax_bar"][i, c - 1] / truth[(int(k), c)] - 1)
+            for i, k in enumerate(cs.cycles) for c in (1, 2, 3) if np.isfinite(cs.metrics["pmax_bar"][i, c - 1])]
+    assert len(cs) >= 6 and len(errs) >= 15 and max(errs) < 0.005
