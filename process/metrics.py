@@ -432,8 +432,9 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, sp
     the search window (:func:`_noise_var`). ``spacing``: the samples' spacing in grid steps;
     a grid interpolated between coarser samples (``spacing`` > 1) has ``spacing`` times fewer
     independent values, and the standard errors count those. Otherwise the window is halved,
-    down to five samples, and the parabola's vertex is taken when no window stands. On a
-    smooth peak the first fit stands."""
+    down to five samples, and the parabola's vertex is taken when no window stands, or when a
+    window holds no more samples than ``degree`` (a grid coarser than ``half_width / 2``, e.g.
+    6 deg, or the row's end). On a smooth peak the first fit stands."""
     n = p_bar.shape[0]
     ia = max(int(np.ceil((search_lo - theta0) / step - 1e-6)), 0)
     ib = min(int(np.ceil((search_hi - theta0) / step - 1e-6)), n)
@@ -449,8 +450,12 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, sp
     i = int(best)
     h = max(1, int(np.round(half_width / step)))
     width = half_width
-    pmax, u, var, m = _fit_peak(theta0, step, p_bar, i, h, width, degree)
     vertex, delta = _parabola_peak(p_bar, i)
+    if min(i + h + 1, n) - max(i - h, 0) <= degree:  # too few samples for the fit (a grid coarser than
+        out[0] = vertex                               # half_width / 2, or the row's end): the vertex
+        out[1] = theta0 + step * (i + delta)
+        return best_v
+    pmax, u, var, m = _fit_peak(theta0, step, p_bar, i, h, width, degree)
     if not pmax > vertex:  # at or below the parabola's vertex: the fit stands whatever the noise
         out[0] = pmax
         out[1] = theta0 + step * i + u * width
@@ -467,7 +472,7 @@ def _pmax_into(theta0, step, p_bar, search_lo, search_hi, half_width, degree, sp
             out[0] = pmax
             out[1] = theta0 + step * i + u * width
             return best_v
-        if h <= h_min:
+        if h <= h_min or min(i + max(h // 2, h_min) + 1, n) - max(i - max(h // 2, h_min), 0) <= degree:
             break
         h = max(h // 2, h_min)
         width = step * h

@@ -300,3 +300,28 @@ def test_simulated_recordings_with_coarse_adc_samples_against_the_truth(engine, 
         key = lambda m: (m.cycle, m.cylinder)  # noqa: E731
         assert [(key(m), m.pmax_bar, m.theta_pmax_deg) for m in sorted(again, key=key)] == \
             [(key(m), m.pmax_bar, m.theta_pmax_deg) for m in sorted(ms, key=key)]
+
+
+@pytest.mark.parametrize("step_deg", [6.0, 10.0])
+@pytest.mark.parametrize("burn", SMOOTH)
+def test_a_grid_coarser_than_half_the_fit_window_takes_the_parabola(burn, step_deg):
+    """On a 6 or 10 deg grid (a tooth wheel's kinematics processed with --step 6, which the model's
+    evaluation scores) the +-8 deg window holds three samples, too few for the quartic: the
+    rule takes the 3-point parabola's vertex (it divided by zero before), within 3 % of the
+    true peak on these smooth peaks and at most one step from its angle."""
+    th, p = single_zone_trace(*burn)
+    p_true, theta_true, _ = _true_peak(th, p)
+    ths, ps = _sampled(th, p, step_deg)
+    pmax, theta = peak_bar(ths[0], step_deg, ps[None, :])
+    assert abs(pmax[0] / p_true - 1.0) < 0.03
+    assert abs(theta[0] - theta_true) < step_deg
+    assert pmax[0] >= ps[(ths > -90) & (ths < 120)].max()  # at or above the top sample
+
+
+def test_a_peak_at_the_row_end_on_a_coarse_grid():
+    """The highest sample at the end of the search window and the row (a reconstruction rising to
+    its last sample), on a 5 deg grid: no fit over the one-sided three samples, the sample itself."""
+    th = np.arange(-180.0, 1.0, 5.0)
+    p = 1.0 + 0.01 * (th + 180.0)
+    pmax, theta = peak_bar(th[0], 5.0, p[None, :])
+    assert pmax[0] == pytest.approx(p[-1]) and theta[0] == pytest.approx(0.0)
