@@ -183,6 +183,12 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
     cylinders = _indicated((metadata or {}).get("provenance", {}).get("indicated_cylinders"), metric_rows, n_cyl)
     column = {c: i for i, c in enumerate(cylinders)}
     if kin:
+        kin_step = max(float(b.step_deg) for b in kin)
+        if kin_step > step * (1.0 + 1e-9):  # a tooth wheel's kinematics on its pitch: a sample every kin_step
+            raise NoKinematicsError(
+                f"its crank speed and acceleration are on a {kin_step:g} deg grid (a tooth wheel's pitch), its "
+                f"pressure on {step:g} deg: its cycles (what train, predict, evaluate and plot read) need both on one "
+                f"grid; process the recording again with `crankpress process --step {kin_step:g}`")
         lo, w, a = kinematics_on_grid(kin, step)
         size = w.shape[0]
     rows = []
@@ -257,7 +263,8 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
 
 
 class NoKinematicsError(ValueError):
-    """The processed recording has pressure but no crank kinematics (an angle-domain export)."""
+    """The processed recording has pressure but no crank kinematics (an angle-domain export), or
+    none on the pressure's grid (a tooth wheel's, on its pitch, beside a finer pressure grid)."""
 
 
 def load_cycles(path: str | Path) -> CycleSet:

@@ -72,3 +72,31 @@ def test_calibrate_learns_tooth_angles_from_a_tooth_coast_down(tmp_path):
     cal = ToothCalibration.load(tmp_path / "teeth.json")
     resid = cal.error_deg - (pattern - pattern.mean())
     assert np.sqrt(np.mean(resid**2)) <= 0.10 * pattern.std()
+
+
+def test_a_tooth_wheel_recording_trains_on_its_pitch_grid(tmp_path, capsys):
+    """A 60-2 wheel beside the pressure ADC. Processed at the default 1 deg step its kinematics lie
+    on the 6 deg pitch: train refuses it, saying so and which --step to give (it read "no complete
+    cycles ... excluded revolution" before). Processed with --step 6 it trains and scores: the Pmax
+    rule on the 6 deg grid of the evaluation (it divided by zero before)."""
+    from crankpress.process.dataset import NoKinematicsError, load_cycles
+
+    raw = tmp_path / "teeth.mcap"
+    assert main(["record", "-q", "--source", "sim-teeth", "--crank-wheel", "60-2", "--cycles", "16",
+                 "-o", str(raw)]) == 0
+    assert main(["process", "-q", str(raw), "-o", str(tmp_path / "p1.mcap")]) == 0
+    assert main(["process", "-q", str(raw), "--step", "6", "-o", str(tmp_path / "p6.mcap")]) == 0
+    capsys.readouterr()
+    try:
+        load_cycles(tmp_path / "p1.mcap")
+        raise AssertionError("loaded")
+    except NoKinematicsError as exc:
+        assert "on a 6 deg grid (a tooth wheel's pitch), its pressure on 1 deg" in str(exc)
+        assert "`crankpress process --step 6`" in str(exc) and "expected a processed recording" not in str(exc)
+    assert main(["train", "-q", str(tmp_path / "p1.mcap"), "--epochs", "2", "-o", str(tmp_path / "m1")]) != 0
+    assert "--step 6" in capsys.readouterr().err
+    assert load_cycles(tmp_path / "p6.mcap").merged_bar.shape[1] == 120
+    assert main(["train", "-q", str(tmp_path / "p6.mcap"), "--epochs", "2", "-o", str(tmp_path / "m6")]) == 0
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.lstrip(" *").startswith("lagged inverse"))
+    assert float(row.split()[3]) < 2.0  # mean |Pmax error| on the unseen cycles, %, from 6 deg kinematics
