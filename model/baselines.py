@@ -62,6 +62,14 @@ def train_teacher_forced(u_train: np.ndarray, d_train: np.ndarray, u_val: np.nda
                       teacher_forced=True, scaling=scaling, progress=progress)
 
 
+def grid_mismatch(what: str, trained: int, got: int) -> str:
+    """The error of an estimator fitted on cycles of ``trained`` samples given cycles of ``got``
+    (a recording processed with another ``--step``): both grids in deg and what to do."""
+    return (f"{what} was fitted on cycles of {trained} samples ({CYCLE_DEG / trained:g} deg); these have {got} "
+            f"({CYCLE_DEG / got:g} deg, another angle grid step): process the recording with the model's step "
+            f"(`crankpress process --step {CYCLE_DEG / trained:g}`) or retrain the model on recordings of this step")
+
+
 @dataclass
 class AverageCycle:
     """The training set's average cycle, repeated for every predicted cycle."""
@@ -86,8 +94,7 @@ class AverageCycle:
         n_cycles, spc = np.shape(u)[:2]
         mean = self._mean()
         if spc != mean.shape[0]:
-            raise ValueError(f"the average cycle has {mean.shape[0]} samples; these cycles have {spc} (another "
-                             "angle grid step): process the recording with the model's step or retrain")
+            raise ValueError(grid_mismatch("the average cycle", mean.shape[0], spc))
         return np.tile(mean, (n_cycles, 1))
 
     def initial_state(self) -> CyclePosition:
@@ -582,8 +589,7 @@ class InverseModel:
             raise ValueError("InverseModel is not trained: call fit first")
         n_cyc, spc = np.shape(u)[:2]
         if spc != self.samples_per_cycle:
-            raise ValueError(f"the inverse model was fitted on cycles of {self.samples_per_cycle} samples; "
-                             f"these have {spc} (another angle grid step)")
+            raise ValueError(grid_mismatch("the inverse model", self.samples_per_cycle, spc))
         idx = np.tile(np.arange(spc), n_cyc)
         return self._predict_flat(self._record_variables(u), idx).reshape(n_cyc, spc)
 

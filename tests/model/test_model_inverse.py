@@ -104,7 +104,7 @@ def test_without_validation_cycles_and_without_an_input():
         InverseModel(alpha_index=None, omega_index=None)
     with pytest.raises(ValueError, match="not trained"):
         InverseModel().predict(u)
-    with pytest.raises(ValueError, match="720 samples; these have 360"):
+    with pytest.raises(ValueError, match="720 samples \\(1 deg\\); these have 360 \\(2 deg"):
         m.predict(u[:, :360])
 
 
@@ -207,3 +207,18 @@ def test_imep_and_mfb50_of_the_measured_trace_match_the_processing(recording):
     assert ok.sum() > 0.9 * ok.size
     assert np.abs(e.imep_meas_bar[ok] - imep_proc[ok]).max() < 0.01 * np.abs(imep_proc[ok]).mean()
     assert np.abs(e.mfb50_meas_deg[ok] - mfb_proc[ok]).max() < 0.7
+
+
+def test_cycles_of_another_grid_step_are_refused_naming_both_steps():
+    """Cycles of 120 samples (a recording processed with --step 6) given to the inverse model and
+    the average cycle fitted on 720 (1 deg): both say both steps and the --step to process with
+    (the inverse model said neither the step nor what to do)."""
+    u = kinematics(40, seed=1)
+    d = 20.0 + u[..., 0] / 400.0
+    u6 = u[:, ::6]
+    for est in (InverseModel(clip=10.0).fit(u[:30], d[:30], u[30:34], d[30:34]), AverageCycle().fit(u[:30], d[:30])):
+        with pytest.raises(ValueError) as err:
+            est.predict(u6)
+        text = str(err.value)
+        assert "fitted on cycles of 720 samples (1 deg); these have 120 (6 deg, another angle grid step)" in text
+        assert "`crankpress process --step 1`" in text
