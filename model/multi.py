@@ -235,16 +235,72 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
     ``speed_rpm``: [min, max] of the training cycles' mean speeds; ``load_nm``: [min, max]
     of the training recordings' test-point loads, None when any of them does not say;
     ``engine``: the engine description's metadata it was trained with; ``wheel``: the crank
-    signal of the training recordings (:func:`wheel_of`; None when they do not say or differ).
+    signal of the training recordings (:func:`wheel_of`; None when they do not say or differ);
+    ``crank_frame``: whether their kinematics were calibrated and, uncalibrated, where the index lies
+    (:func:`crank_frame_of`; None when they do not say or differ).
     """
     speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
     loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
     known = [v for v in loads if v is not None]
     wheels = [wheel_of(c.metadata) for c, p in zip(sets, train_parts, strict=True) if len(p)]
+    frames = [crank_frame_of(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
     return {"speed_rpm": [float(speeds.min()), float(speeds.max())],
             "load_nm": None if len(known) != len(loads) else [min(known), max(known)],
             "engine": engine.to_metadata(),
-            "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None}
+            "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None,
+            "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None}
+
+
+#: Difference of the index-to-TDC angle beyond which an uncalibrated crank signal's mark (or tooth)
+#: errors lie elsewhere in the cycle than where a model learned them, deg (half a degree mark).
+CRANK_FRAME_TOLERANCE_DEG = 0.5
+
+
+def crank_frame_of(cs: CycleSet) -> dict[str, Any] | None:
+    """Where a recording's crank kinematics carry their crank signal's errors: ``calibrated``
+    (:func:`~crankpress.process.dataset.crank_calibrated`) and ``index_deg``, the angle of the index
+    (or of the wheel's reference tooth) after firing TDC, deg, by which an uncalibrated signal's
+    mark errors sit in the cycle (:func:`~crankpress.engine_description.index_angle_deg`); None
+    when the recording does not say whether it was calibrated."""
+    from ..engine_description import index_angle_deg
+    from ..process.dataset import crank_calibrated
+
+    calibrated = crank_calibrated(cs.metadata)
+    if calibrated is None:
+        return None
+    return {"calibrated": calibrated,
+            "index_deg": index_angle_deg(cs.engine.tdc_offset_deg, cs.engine.cylinder_tdc_offset_deg)}
+
+
+def _same_frame(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    # the errors repeat every revolution: the index angles compared modulo 360 deg
+    shift = abs((float(a["index_deg"]) - float(b["index_deg"]) + 180.0) % 360.0 - 180.0)
+    return a["calibrated"] == b["calibrated"] and (a["calibrated"] or shift <= CRANK_FRAME_TOLERANCE_DEG)
+
+
+def crank_frame_difference(validity: dict[str, Any] | None, cs: CycleSet) -> str | None:
+    """Why the crank kinematics of ``cs`` carry other crank-signal errors than those a model was
+    trained on (its validity's ``crank_frame``, :func:`crank_frame_of`): one processed with a
+    calibration and the other without, or both without and the index elsewhere in the cycle (the
+    errors of the marks then lie at other angles). None when they agree or either does not say."""
+    trained = (validity or {}).get("crank_frame")
+    frame = crank_frame_of(cs)
+    if not trained or frame is None or _same_frame(trained, frame):
+        return None
+    if trained["calibrated"] and not frame["calibrated"]:
+        return ("its crank kinematics are uncalibrated (processed without --encoder or --tooth-calibration) and "
+                "the model's training recordings were calibrated: they carry the crank signal's mark errors the "
+                "model never saw; process the recording with the training's calibration")
+    if frame["calibrated"] and not trained["calibrated"]:
+        return ("its crank kinematics are calibrated and the model's training recordings were not: the model "
+                "learned the crank signal's mark errors, which these lack; retrain on recordings processed with "
+                "the calibration (process --encoder or --tooth-calibration)")
+    return (f"its crank kinematics are uncalibrated, as the model's training recordings, but its index lies "
+            f"{frame['index_deg']:g} deg after firing TDC (trained {trained['index_deg']:g} deg): the mark errors "
+            "the model learned lie elsewhere in the cycle; calibrate the crank signal (`crankpress calibrate`) and "
+            "process the training recordings and this one with it")
 
 
 #: Relative difference of a length (bore, stroke, con-rod) or of the compression ratio beyond
@@ -310,7 +366,8 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     Returns ``(flags, reasons)``: a boolean per cycle (its mean speed outside the trained
     speed range by more than :data:`SPEED_MARGIN`, or the recording's load outside the
     trained load range, or its engine or crank signal another than the trained one,
-    :func:`engine_differences`), and one sentence per reason. No range (an older model): no flags.
+    :func:`engine_differences`, or its kinematics carrying other crank-signal errors,
+    :func:`crank_frame_difference`), and one sentence per reason. No range (an older model): no flags.
     """
     flags = np.zeros(len(cs), dtype=bool)
     reasons: list[str] = []
@@ -332,6 +389,10 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     diffs = engine_differences(validity, cs)
     if diffs:
         reasons.append(f"its engine is not the one the model was trained on: {', '.join(diffs)}")
+        flags[:] = True
+    frame = crank_frame_difference(validity, cs)
+    if frame is not None:
+        reasons.append(frame)
         flags[:] = True
     return flags, reasons
 
@@ -366,6 +427,13 @@ def validity_of(bundle: Bundle) -> dict[str, Any] | None:
             EngineDescription.from_metadata(v["engine"], f"the model's provenance '{VALIDITY_KEY}'")
         except ValueError as exc:
             raise ValueError(what.format(f"engine: {exc}")) from None
+    frame = v.get("crank_frame")
+    if frame is not None and not (isinstance(frame, dict) and isinstance(frame.get("calibrated"), bool)
+                                  and isinstance(frame.get("index_deg"), (int, float))
+                                  and not isinstance(frame.get("index_deg"), bool)
+                                  and math.isfinite(frame["index_deg"])):
+        raise ValueError(what.format(f"crank_frame = {frame!r}, expected an object such as {{\"calibrated\": "
+                                     "false, \"index_deg\": 0.0}} or null"))
     wheel = v.get("wheel")
     if wheel is not None and (not isinstance(wheel, dict)
                               or not all(isinstance(x, (str, int)) for x in wheel.values())):

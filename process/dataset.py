@@ -262,6 +262,24 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
+#: The provenance keys of a processed recording's crank calibration (process/derived.py), and how
+#: their value begins when the recording was processed without one (``none (nominal 1 deg marks)``).
+CALIBRATION_KEYS = ("encoder_calibration", "tooth_calibration")
+UNCALIBRATED_PREFIX = "none"
+
+
+def crank_calibrated(metadata: dict) -> bool | None:
+    """Whether a processed recording's crank kinematics were calibrated (``process --encoder`` or
+    ``--tooth-calibration``), from its provenance (:data:`CALIBRATION_KEYS`); None when it says neither
+    (an angle-domain export, a file of another tool)."""
+    prov = metadata.get("provenance") if isinstance(metadata, dict) else None
+    for key in CALIBRATION_KEYS:
+        v = prov.get(key) if isinstance(prov, dict) else None
+        if isinstance(v, str):
+            return not v.startswith(UNCALIBRATED_PREFIX)
+    return None
+
+
 class NoKinematicsError(ValueError):
     """The processed recording has pressure but no crank kinematics (an angle-domain export), or
     none on the pressure's grid (a tooth wheel's, on its pitch, beside a finer pressure grid)."""

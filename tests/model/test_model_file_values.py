@@ -251,3 +251,58 @@ def test_a_bundle_without_inputs_takes_them_in_the_networks_order(trained, tmp_p
         _edit_json(tmp_path / f, lambda d: d["config"].__setitem__("input_names", names))
     _edit_json(tmp_path / "m.baselines.json", lambda d: d.pop("inputs"))
     assert load_bundle(main_json).inputs == ("omega", "alpha")
+
+
+def test_kinematics_of_another_calibration_are_flagged(trained, tmp_path, capsys):
+    """The model trained on calibrated kinematics, the same run processed without --encoder: its
+    kinematics carry the encoder's mark errors the model never saw (12-23 % Pmax error on the
+    simulator, silently before): every cycle flagged, the reason says what to do. The training's
+    own recording is not flagged, and the model records how it was trained."""
+    from crankpress.model.multi import crank_frame_difference
+
+    validity = load_bundle(trained / "m.json").provenance["validity"]
+    assert validity["crank_frame"] == {"calibrated": True, "index_deg": 0.0}
+    assert crank_frame_difference(validity, load_cycles(trained / "p.mcap")) is None
+    raw = tmp_path / "p_uncal.mcap"
+    assert main(["process", "-q", str(trained / "run.mcap"), "-o", str(raw)]) == 0
+    out = tmp_path / "pred.mcap"
+    capsys.readouterr()
+    assert main(["predict", "-q", "--model", str(trained / "m.json"), str(raw), "-o", str(out)]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    assert ("its crank kinematics are uncalibrated (processed without --encoder or --tooth-calibration) and the "
+            "model's training recordings were calibrated") in err
+    assert "process the recording with the training's calibration" in err
+    n = len(load_cycles(raw))
+    assert open_recording(out).metadata["prediction"]["outside_validity_cycles"] == n
+
+
+def test_an_uncalibrated_model_is_flagged_on_another_index_angle(trained):
+    """Both uncalibrated: the mark errors lie where the index puts them. 0.4 deg (and 359.8 deg, a
+    revolution round) is the same place, 30 deg another (17 % Pmax error on the simulator)."""
+    from dataclasses import replace
+
+    from crankpress.engine_description import EngineDescription
+    from crankpress.model.multi import crank_frame_difference, outside_range
+
+    cs = load_cycles(trained / "p.mcap")
+    uncal = replace(cs, metadata={**cs.metadata, "provenance": {**cs.metadata["provenance"],
+                                                                 "encoder_calibration": "none (nominal 1 deg marks)"}})
+    validity = {**load_bundle(trained / "m.json").provenance["validity"],
+                "crank_frame": {"calibrated": False, "index_deg": 0.0}}
+    for offset, flagged in ((0.4, False), (359.8, False), (30.0, True)):
+        shifted = uncal.with_engine(EngineDescription(cs.engine.geometry, tdc_offset_deg=offset), "a test")
+        why = crank_frame_difference(validity, shifted)
+        assert (why is not None) == flagged, offset
+        flags, _ = outside_range(validity, shifted)
+        assert flags.all() == flagged and flags.any() == flagged
+    assert why is not None and "its index lies 30 deg after firing TDC (trained 0 deg)" in why
+    assert "calibrate the crank signal (`crankpress calibrate`)" in why
+
+
+def test_a_damaged_crank_frame_is_refused(trained, tmp_path):
+    main_json = _copy(trained, tmp_path)
+    _edit_json(main_json, lambda d: d["provenance"]["validity"].__setitem__("crank_frame", {"calibrated": "yes"}))
+    from crankpress.model.multi import validity_of
+
+    with pytest.raises(ValueError, match=r"crank_frame = \{'calibrated': 'yes'\}, expected an object"):
+        validity_of(load_bundle(main_json))
