@@ -169,8 +169,8 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         elif isinstance(b, B.CycleMetrics):
             metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
     if not merged:
-        raise ValueError("no processed cycles (no /derived/merged messages); process the recording first "
-                         "(`crankpress process`)")
+        raise NoCyclesError("no processed cycles (no /derived/merged messages); process the recording first "
+                            "(`crankpress process`)")
     src = (metadata or {}).get("source")
     if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
         raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
@@ -217,7 +217,10 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
             for f in METRIC_FIELDS:
                 metrics[f][i, column[c]] = getattr(mb, f)
     if not rows:
-        raise ValueError(f"no complete cycles: {len(dropped)} dropped, e.g. {dropped[:1]}")
+        k, why = dropped[0]
+        raise NoCyclesError(f"no complete cycles: {len(dropped)} of {len(merged)} dropped, e.g. cycle {k}: {why}; "
+                            "only complete cycles are trained on, predicted and scored (`crankpress info` shows "
+                            "what the processing flagged)")
     return CycleSet(
         cycles=np.array([r[0] for r in rows], dtype=np.int64),
         theta_deg=np.stack([r[1] for r in rows]),
@@ -285,6 +288,10 @@ class NoKinematicsError(ValueError):
     none on the pressure's grid (a tooth wheel's, on its pitch, beside a finer pressure grid)."""
 
 
+class NoCyclesError(ValueError):
+    """A processed recording (or a raw one) holds no cycle a model can read; the message says why."""
+
+
 def load_cycles(path: str | Path) -> CycleSet:
     """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
     from ..recording.reader import open_recording
@@ -293,8 +300,8 @@ def load_cycles(path: str | Path) -> CycleSet:
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
     try:
         return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
-    except NoKinematicsError as exc:
-        raise NoKinematicsError(f"{path}: {exc}") from None
+    except (NoKinematicsError, NoCyclesError) as exc:  # they say what the recording is and what to do
+        raise type(exc)(f"{path}: {exc}") from None
     except ValueError as exc:
         raise ValueError(f"{path}: {exc} (expected a processed recording, from `crankpress process`)") from None
 

@@ -91,8 +91,18 @@ def test_adc_at_the_rail_every_cycle_exits_non_zero(tmp_path, capsys):
     # nor are they cycles to train a model on or to score one against
     from crankpress.process.dataset import load_cycles
 
-    with pytest.raises(ValueError, match=r"no complete cycles: .*clipped at the ADC rail or a flat top \(SATURATED\)"):
+    with pytest.raises(ValueError) as err:
         load_cycles(tmp_path / "p.mcap")
+    # the cycle named, no Python list in the text, and not "expected a processed recording" (it is one)
+    assert re.fullmatch(rf"{re.escape(str(tmp_path / 'p.mcap'))}: no complete cycles: (\d+) of \1 dropped, e\.g\. "
+                        r"cycle \d+: cylinder \d clipped at the ADC rail or a flat top \(SATURATED\); only complete "
+                        r"cycles are trained on, predicted and scored \(`crankpress info` shows what the processing "
+                        r"flagged\)", str(err.value)), str(err.value)
+    # a raw recording: told to process it, once
+    with pytest.raises(ValueError) as err:
+        load_cycles(tmp_path / "r.mcap")
+    assert str(err.value) == (f"{tmp_path / 'r.mcap'}: no processed cycles (no /derived/merged messages); process "
+                              "the recording first (`crankpress process`)")
 
 
 def test_same_column_as_index_and_marks_is_refused_at_import(tmp_path, capsys):
