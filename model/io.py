@@ -177,7 +177,8 @@ def read_document(path: PathLike) -> dict[str, Any]:
             with np.load(npz_path, allow_pickle=False) as z:
                 doc.update({k: np.array(z[k], dtype=np.float64) for k in z.files})
         except OSError as exc:
-            raise ModelFileError(f"{npz_path}: cannot read the model weights ({exc.strerror or exc})") from exc
+            raise ModelFileError(f"{npz_path}: cannot read the model weights ({exc.strerror or exc}); "
+                                 f"copy {npz_path.name} beside {json_path.name}, or train the model again") from exc
         except Exception as exc:  # a damaged archive fails in zipfile, zlib or numpy, each its own way
             raise ModelFileError(f"{npz_path}: damaged model weights ({type(exc).__name__}: {exc}); "
                                  f"train the model again or restore {npz_path.name}") from exc
@@ -666,7 +667,9 @@ def load_bundle_files(path: PathLike) -> tuple[dict[EstimatorKind | str, Estimat
     try:
         curves = loads_json(curves_path.read_text()) if curves_path.exists() else {}
     except (OSError, ValueError) as exc:
-        raise ModelFileError(f"{curves_path}: cannot read the training curves ({exc})") from exc
+        raise ModelFileError(f"{curves_path}: cannot read the training curves ({exc}); restore {curves_path.name}, "
+                             "train the model again, or remove the file (the curves are only shown, never used "
+                             "to predict)") from exc
     inputs = shared.get("inputs") or None
     if inputs is not None:
         if not isinstance(inputs, list) or not all(isinstance(v, str) for v in inputs):

@@ -306,3 +306,21 @@ def test_a_damaged_crank_frame_is_refused(trained, tmp_path):
 
     with pytest.raises(ValueError, match=r"crank_frame = \{'calibrated': 'yes'\}, expected an object"):
         validity_of(load_bundle(main_json))
+
+
+def test_a_missing_weights_file_and_damaged_curves_say_what_to_do(trained, tmp_path):
+    """Both are refused naming the file (as before), and now say what to do: the weights copied beside
+    the JSON; the curves restored or removed, a model without them predicts."""
+    main_json = _copy(trained, tmp_path)
+    (tmp_path / "m.npz").unlink()
+    with pytest.raises(ModelFileError, match=r"m\.npz: cannot read the model weights \(No such file or directory\); "
+                                             r"copy m\.npz beside m\.json, or train the model again$"):
+        load_bundle(main_json)
+    main_json = _copy(trained, tmp_path)
+    curves = tmp_path / "m.curves.json"
+    curves.write_text(curves.read_text()[:100])
+    with pytest.raises(ModelFileError, match=r"m\.curves\.json: cannot read the training curves \(.*\); restore "
+                                             r"m\.curves\.json, train the model again, or remove the file"):
+        load_bundle(main_json)
+    curves.unlink()
+    assert load_bundle(main_json).curves == {}
