@@ -15,7 +15,7 @@ import argparse
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .options import (
     NON_NEGATIVE_INT,
@@ -506,14 +506,24 @@ def pmax_errors(pr: Predicted) -> CycleErrors:
                         step_deg=pr.step_deg, firing_tdc_deg=pr.firing_tdc_deg, window_deg=pr.window_deg)
 
 
+def outside_note(metadata: dict[str, Any], n_cycles: int) -> str:
+    """``39/39 cycles outside the model's range`` from a predicted recording's ``prediction``
+    metadata (``outside_validity_cycles``, counted by predict); empty when none is."""
+    k = (metadata.get("prediction") or {}).get("outside_validity_cycles")
+    if not isinstance(k, int) or isinstance(k, bool) or k <= 0:
+        return ""
+    return f"{k}/{n_cycles} cycles outside the model's range"
+
+
 def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespace) -> Figure:
-    """A figure of a predicted recording (``crankpress predict``)."""
+    """A figure of a predicted recording (``crankpress predict``); its title says how many cycles
+    predict flagged outside the model's validity range (:func:`outside_note`)."""
     import numpy as np
 
     from ..viz import plot as V
 
     pr = read_predicted(rec, path)
-    point = operating_point(pr.metadata)
+    point = ", ".join(t for t in (operating_point(pr.metadata), outside_note(pr.metadata, len(pr.cycles))) if t)
     if what == "cycles":
         cols = cylinder_columns(pr.cylinders, args.cylinder, path)
         return V.cycles_figure(pr.cycles, {k: v[:, cols] for k, v in pr.figures.items()},

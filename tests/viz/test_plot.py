@@ -358,3 +358,21 @@ def test_a_prediction_without_a_band_has_no_band_label():
         "±2σ error bar (40 validation cycles + map term)"
     assert band_label({"prediction": {"band": {"source": "validation cycles", "cycles": 1, "sigmas": 2.0}}}) == \
         "±2σ error bar (1 validation cycle)"
+
+
+@pytest.mark.parametrize("what", ["cycles", "reconstruction", "pressure"])
+def test_a_prediction_outside_the_models_range_says_so_in_its_title(files, tmp_path, capsys, what):
+    """The 3-cylinder model predicting the 4-cylinder engine: predict flags every cycle; the figures
+    of that file say how many in their title (they showed a tight error bar and no hint before), a
+    prediction inside the range says nothing of it."""
+    out = tmp_path / "other.mcap"
+    assert main(["predict", "-q", "--model", str(files["processed"].with_name("m.json")), str(files["processed4"]),
+                 "-o", str(out)]) == 0
+    n = open_recording(out).metadata["prediction"]["outside_validity_cycles"]
+    assert n == len(read_predicted(open_recording(out), out).cycles) > 10
+    for src, shown in ((out, True), (files["predicted"], False)):
+        svg = tmp_path / f"{src.stem}_{what}.svg"
+        assert main(["plot", str(src), "--what", what, "-o", str(svg)]) == 0
+        text = svg.read_text(encoding="utf-8")
+        assert (f"{n}/{n} cycles outside the model&#39;s range" in text
+                or f"{n}/{n} cycles outside the model's range" in text) == shown, src
