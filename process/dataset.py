@@ -297,6 +297,12 @@ def load_cycles(path: str | Path) -> CycleSet:
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
+    made = rec.metadata.get("prediction") if isinstance(rec.metadata, dict) else None
+    if isinstance(made, dict):  # predict's output: the reconstruction beside the measured merged trace only
+        source = made.get("recording")
+        raise NoCyclesError(f"{path}: a predicted recording (written by `crankpress predict` with the model "
+                            f"{made.get('model', '?')}), not a processed one; give the processed recording it was "
+                            f"predicted from{f' ({source})' if isinstance(source, str) else ''}")
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
     try:
         return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)

@@ -324,3 +324,17 @@ def test_a_missing_weights_file_and_damaged_curves_say_what_to_do(trained, tmp_p
         load_bundle(main_json)
     curves.unlink()
     assert load_bundle(main_json).curves == {}
+
+
+def test_a_predicted_recording_given_for_a_processed_one_is_named(trained, tmp_path, capsys):
+    """predict's output given to evaluate or train: said so, with the processed recording to give (it
+    read "provenance.indicated_cylinders [1, 2, 3] does not match the 0 pressure columns")."""
+    out = tmp_path / "p_pred.mcap"
+    assert main(["predict", "-q", "--model", str(trained / "m.json"), str(trained / "p.mcap"), "-o", str(out)]) == 0
+    capsys.readouterr()
+    for args in (["evaluate", "--model", str(trained / "m.json"), str(out)],
+                 ["train", str(out), "-o", str(tmp_path / "m2"), "--epochs", "2"]):
+        assert main(args) != 0
+        err = " ".join(capsys.readouterr().err.split())
+        assert (f"{out}: a predicted recording (written by `crankpress predict` with the model m.json), not a "
+                "processed one; give the processed recording it was predicted from (p.mcap)") in err, err
