@@ -599,12 +599,27 @@ class Training:
         return self.bundle
 
 
+def _shown(v: Any) -> str:
+    """An engine metadata value in a message: floats to 6 digits, lists of them alike."""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_shown(x) for x in v) + "]"
+    return repr(v)
+
+
 def _same_engine(sets: Sequence[CycleSet], names: Sequence[str]) -> None:
+    """ValueError naming the recording, and each entry of its engine description that differs from the
+    first recording's (``tdc_offset_deg 30.0 (a.mcap: 0.0)``), when they are not one description."""
     first = sets[0].engine.to_metadata()
     for cs, name in zip(sets[1:], names[1:], strict=True):
-        if cs.engine.to_metadata() != first:
-            raise ValueError(f"{name}: its engine description differs from that of {names[0]}; one model is trained "
-                             "on one engine: give the same engine to every recording (--engine FILE)")
+        meta = cs.engine.to_metadata()
+        if meta != first:
+            diffs = ", ".join(f"{k} {_shown(meta.get(k))} ({names[0]}: {_shown(first.get(k))})"
+                              for k in sorted({*meta, *first}) if meta.get(k) != first.get(k))
+            raise ValueError(f"{name}: its engine description differs from that of {names[0]}: {diffs}; one model is "
+                             "trained on one engine description: give the same to every recording (train --engine "
+                             "FILE) if they are of one engine, else train a model per engine")
 
 
 def _recording_provenance(name: str, cs: CycleSet) -> dict[str, Any]:

@@ -107,7 +107,10 @@ def test_the_files_are_those_crankpress_train_writes(rec, tmp_path, files):
 def test_recordings_that_cannot_be_trained_together_are_refused(rec):
     a, b = load_cycles(rec / "a_p.mcap"), load_cycles(rec / "b_p.mcap")
     other = a.with_engine(dataclasses.replace(b.engine, tdc_offset_deg=3.0), "test: another engine")
-    with pytest.raises(ValueError, match=r"^b_p.mcap: its engine description differs from that of a_p.mcap"):
+    with pytest.raises(ValueError, match=r"^b_p.mcap: its engine description differs from that of a_p.mcap: "
+                                         r"tdc_offset_deg 0 \(a_p.mcap: 3\); one model is "
+                                         r"trained on one engine description: give the same to every recording \(train "
+                                         r"--engine FILE\) if they are of one engine, else train a model per engine$"):
         train_recordings([other, b], SETTINGS, names=["a_p.mcap", "b_p.mcap"])
     half = CycleSet(b.cycles, b.theta_deg[:, ::2], b.omega_rad_s[:, ::2], b.alpha_rad_s2[:, ::2],
                     b.merged_bar[:, ::2], b.pressure_bar[:, ::2], b.metrics, (), dict(b.metadata), b.time_s,
