@@ -273,6 +273,7 @@ def crank_frame_of(cs: CycleSet) -> dict[str, Any] | None:
 
 
 def _same_frame(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    """Two :func:`crank_frame_of` that carry the same crank-signal errors (None: only with None)."""
     if a is None or b is None:
         return a is b
     # the errors repeat every revolution: the index angles compared modulo 360 deg

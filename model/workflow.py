@@ -610,7 +610,8 @@ def _shown(v: Any) -> str:
 
 def _same_engine(sets: Sequence[CycleSet], names: Sequence[str]) -> None:
     """ValueError naming the recording, and each entry of its engine description that differs from the
-    first recording's (``tdc_offset_deg 30.0 (a.mcap: 0.0)``), when they are not one description."""
+    first recording's (``tdc_offset_deg 30.0 (a.mcap: 0.0)``), when they are not one description; or
+    when one was processed with a crank calibration and the other without (:func:`multi.crank_frame_of`)."""
     first = sets[0].engine.to_metadata()
     for cs, name in zip(sets[1:], names[1:], strict=True):
         meta = cs.engine.to_metadata()
@@ -620,6 +621,17 @@ def _same_engine(sets: Sequence[CycleSet], names: Sequence[str]) -> None:
             raise ValueError(f"{name}: its engine description differs from that of {names[0]}: {diffs}; one model is "
                              "trained on one engine description: give the same to every recording (train --engine "
                              "FILE) if they are of one engine, else train a model per engine")
+    from .multi import crank_frame_of  # the TDC offsets agree (above): the calibration alone can differ
+
+    frame = crank_frame_of(sets[0])
+    for cs, name in zip(sets[1:], names[1:], strict=True):
+        other = crank_frame_of(cs)
+        if frame is not None and other is not None and frame["calibrated"] != other["calibrated"]:
+            done, not_done = (name, names[0]) if other["calibrated"] else (names[0], name)
+            raise ValueError(f"{done} was processed with a crank calibration (--encoder or --tooth-calibration), "
+                             f"{not_done} without: the kinematics of {not_done} carry the crank signal's mark errors, "
+                             f"those of {done} not, and one model cannot learn both; process every recording of one "
+                             "model the same way (with the calibration)")
 
 
 def _recording_provenance(name: str, cs: CycleSet) -> dict[str, Any]:

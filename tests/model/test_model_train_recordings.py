@@ -112,6 +112,14 @@ def test_recordings_that_cannot_be_trained_together_are_refused(rec):
                                          r"trained on one engine description: give the same to every recording \(train "
                                          r"--engine FILE\) if they are of one engine, else train a model per engine$"):
         train_recordings([other, b], SETTINGS, names=["a_p.mcap", "b_p.mcap"])
+    # one processed with the encoder's calibration, the other without: refused (trained on a mix before)
+    assert b.metadata["provenance"]["encoder_calibration"] == "none (nominal 1 deg marks)"
+    cal = dataclasses.replace(a, metadata={**a.metadata, "provenance": {**a.metadata["provenance"],
+                                                                        "encoder_calibration": "coast.mcap"}})
+    with pytest.raises(ValueError, match=r"^a_p.mcap was processed with a crank calibration \(--encoder or "
+                                         r"--tooth-calibration\), b_p.mcap without: the kinematics of b_p.mcap carry "
+                                         r"the crank signal's mark errors, those of a_p.mcap not"):
+        train_recordings([cal, b], SETTINGS, names=["a_p.mcap", "b_p.mcap"])
     half = CycleSet(b.cycles, b.theta_deg[:, ::2], b.omega_rad_s[:, ::2], b.alpha_rad_s2[:, ::2],
                     b.merged_bar[:, ::2], b.pressure_bar[:, ::2], b.metrics, (), dict(b.metadata), b.time_s,
                     tuple(b.cylinders))
