@@ -592,7 +592,13 @@ def run_model_info(args: argparse.Namespace) -> int:
 
     bundle = load_bundle(args.model)
     prov = bundle.provenance
-    print(fit(f"{args.model}: trained on {prov.get('recording', 'unknown recordings')}"))
+    held = prov.get("holdout_point")
+    recs = prov.get("recordings")
+    if isinstance(held, str) and isinstance(recs, list) and all(isinstance(r, dict) for r in recs):
+        trained = ", ".join(str(r.get("recording")) for r in recs if r.get("role") != "holdout")
+        print(fit(f"{args.model}: trained on {trained}; held out (validation only): {held}"))
+    else:
+        print(fit(f"{args.model}: trained on {prov.get('recording', 'unknown recordings')}"))
     if prov.get(VALIDITY_KEY):
         print(f"  {validity_text(prov[VALIDITY_KEY])}")
     print(best_text(validation_of(bundle)))

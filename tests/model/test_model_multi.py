@@ -125,6 +125,14 @@ def test_validity_range_is_the_trained_speeds_loads_and_engine(points, model):
     assert v["engine"]["bore_m"] == ENGINE["bore_m"] and v["engine"]["conrod_m"] == ENGINE["conrod_m"]
 
 
+def test_model_info_names_the_held_out_point_apart(model, capsys):
+    """model-info said "trained on t0_p.mcap, ..., h_p.mcap", the held-out point among the trained ones."""
+    assert main(["model-info", "--model", str(model)]) == 0
+    first = " ".join(capsys.readouterr().out.split("\n  trained at ")[0].split())
+    trained = ", ".join(f"{n}_p.mcap" for n in TRAINED)
+    assert first == f"{model}: trained on {trained}; held out (validation only): h_p.mcap"
+
+
 def test_evaluate_prints_a_table_per_point_and_the_pooled_one(points, model, capsys):
     d = points
     capsys.readouterr()
