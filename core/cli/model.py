@@ -109,7 +109,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     add_inputs(p, "files", expects="a processed .mcap recording",
                help="processed recordings (from `crankpress process`), each one operating point; several "
                     "files or a quoted glob pattern train one model across them")
-    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; default: beside the first recording, "
+    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; an existing folder: that name inside it; "
+                  "default: beside the first recording, "
                   f"x.mcap -> {default_output_stem(Path('x.mcap')).as_posix()}.json, ...)")
     add_overwrite(p)
     p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
@@ -283,6 +284,8 @@ def run_train(args: argparse.Namespace) -> int:
     files = list(args.files)
     if args.output is None:
         args.output = default_output_stem(files[0])
+    elif args.output.is_dir():  # -o models: the default stem inside it (it wrote models.json beside the folder)
+        args.output = args.output / default_output_stem(files[0]).name
     starting(f"training the model {args.output} on {files_phrase(files)}")
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points

@@ -173,3 +173,14 @@ def test_tooth_wheel_defaults(tmp_path, capsys):
     assert str(tmp_path / "vehicle_processed.mcap") in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["vehicle.blf", "vehicle.mcap", "vehicle_processed.mcap",
                                                           "wheel.mcap", "wheel_teeth.json"]
+
+
+def test_train_into_an_existing_folder_writes_the_default_stem_inside_it(made, tmp_path, capsys):
+    """`train -o models` with models/ a folder: models/p_model.json ... (it wrote models.json ... beside
+    the folder, and `-o models/` then refused "models.baselines.json exists")."""
+    d = _fresh(made, tmp_path)
+    (d / "models").mkdir()
+    assert main(["train", str(d / "p.mcap"), "-o", str(d / "models") + "/", *TRAIN]) == 0
+    assert (d / "models" / "p_model.json").is_file() and (d / "models" / "p_model.npz").is_file()
+    assert not list(d.glob("models.*"))
+    assert f"training the model {d / 'models' / 'p_model'} on" in capsys.readouterr().out
