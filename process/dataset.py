@@ -179,8 +179,8 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         elif isinstance(b, B.CycleMetrics):
             metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
     if not merged:
-        raise ValueError("no processed cycles (no /derived/merged messages); process the recording first "
-                         "(`crankpress process`)")
+        raise NoCyclesError("no processed cycles (no /derived/merged messages); process the recording first "
+                            "(`crankpress process`)")
     src = (metadata or {}).get("source")
     if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
         raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
@@ -193,6 +193,12 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
     cylinders = _indicated((metadata or {}).get("provenance", {}).get("indicated_cylinders"), metric_rows, n_cyl)
     column = {c: i for i, c in enumerate(cylinders)}
     if kin:
+        kin_step = max(float(b.step_deg) for b in kin)
+        if kin_step > step * (1.0 + 1e-9):  # a tooth wheel's kinematics on its pitch: a sample every kin_step
+            raise NoKinematicsError(
+                f"its crank speed and acceleration are on a {kin_step:g} deg grid (a tooth wheel's pitch), its "
+                f"pressure on {step:g} deg: its cycles (what train, predict, evaluate and plot read) need both on one "
+                f"grid; process the recording again with `crankpress process --step {kin_step:g}`")
         lo, w, a = kinematics_on_grid(kin, step)
         size = w.shape[0]
     rows = []
@@ -221,7 +227,10 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
             for f in METRIC_FIELDS:
                 metrics[f][i, column[c]] = getattr(mb, f)
     if not rows:
-        raise ValueError(f"no complete cycles: {len(dropped)} dropped, e.g. {dropped[:1]}")
+        k, why = dropped[0]
+        raise NoCyclesError(f"no complete cycles: {len(dropped)} of {len(merged)} dropped, e.g. cycle {k}: {why}; "
+                            "only complete cycles are trained on, predicted and scored (`crankpress info` shows "
+                            "what the processing flagged)")
     return CycleSet(
         cycles=np.array([r[0] for r in rows], dtype=np.int64),
         theta_deg=np.stack([r[1] for r in rows]),
@@ -266,8 +275,31 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
+#: The provenance keys of a processed recording's crank calibration (process/derived.py), and how
+#: their value begins when the recording was processed without one (``none (nominal 1 deg marks)``).
+CALIBRATION_KEYS = ("encoder_calibration", "tooth_calibration")
+UNCALIBRATED_PREFIX = "none"
+
+
+def crank_calibrated(metadata: dict) -> bool | None:
+    """Whether a processed recording's crank kinematics were calibrated (``process --encoder`` or
+    ``--tooth-calibration``), from its provenance (:data:`CALIBRATION_KEYS`); None when it says neither
+    (an angle-domain export, a file of another tool)."""
+    prov = metadata.get("provenance") if isinstance(metadata, dict) else None
+    for key in CALIBRATION_KEYS:
+        v = prov.get(key) if isinstance(prov, dict) else None
+        if isinstance(v, str):
+            return not v.startswith(UNCALIBRATED_PREFIX)
+    return None
+
+
 class NoKinematicsError(ValueError):
-    """The processed recording has pressure but no crank kinematics (an angle-domain export)."""
+    """The processed recording has pressure but no crank kinematics (an angle-domain export), or
+    none on the pressure's grid (a tooth wheel's, on its pitch, beside a finer pressure grid)."""
+
+
+class NoCyclesError(ValueError):
+    """A processed recording (or a raw one) holds no cycle a model can read; the message says why."""
 
 
 def load_cycles(path: str | Path) -> CycleSet:
@@ -275,11 +307,17 @@ def load_cycles(path: str | Path) -> CycleSet:
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
+    made = rec.metadata.get("prediction") if isinstance(rec.metadata, dict) else None
+    if isinstance(made, dict):  # predict's output: the reconstruction beside the measured merged trace only
+        source = made.get("recording")
+        raise NoCyclesError(f"{path}: a predicted recording (written by `crankpress predict` with the model "
+                            f"{made.get('model', '?')}), not a processed one; give the processed recording it was "
+                            f"predicted from{f' ({source})' if isinstance(source, str) else ''}")
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
     try:
         return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
-    except NoKinematicsError as exc:
-        raise NoKinematicsError(f"{path}: {exc}") from None
+    except (NoKinematicsError, NoCyclesError) as exc:  # they say what the recording is and what to do
+        raise type(exc)(f"{path}: {exc}") from None
     except ValueError as exc:
         raise ValueError(f"{path}: {exc} (expected a processed recording, from `crankpress process`)") from None
 

@@ -109,7 +109,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     add_inputs(p, "files", expects="a processed .mcap recording",
                help="processed recordings (from `crankpress process`), each one operating point; several "
                     "files or a quoted glob pattern train one model across them")
-    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; default: beside the first recording, "
+    add_output(p, "model stem (writes STEM.json, STEM.npz, ...; an existing folder: that name inside it; "
+                  "default: beside the first recording, "
                   f"x.mcap -> {default_output_stem(Path('x.mcap')).as_posix()}.json, ...)")
     add_overwrite(p)
     p.add_argument("--holdout-point", type=Path, default=None, metavar="FILE",
@@ -283,6 +284,8 @@ def run_train(args: argparse.Namespace) -> int:
     files = list(args.files)
     if args.output is None:
         args.output = default_output_stem(files[0])
+    elif args.output.is_dir():  # -o models: the default stem inside it (it wrote models.json beside the folder)
+        args.output = args.output / default_output_stem(files[0]).name
     starting(f"training the model {args.output} on {files_phrase(files)}")
     from ..model.io import bundle_paths
     from ..model.multi import VALIDITY_KEY, evaluate_points
@@ -592,7 +595,13 @@ def run_model_info(args: argparse.Namespace) -> int:
 
     bundle = load_bundle(args.model)
     prov = bundle.provenance
-    print(fit(f"{args.model}: trained on {prov.get('recording', 'unknown recordings')}"))
+    held = prov.get("holdout_point")
+    recs = prov.get("recordings")
+    if isinstance(held, str) and isinstance(recs, list) and all(isinstance(r, dict) for r in recs):
+        trained = ", ".join(str(r.get("recording")) for r in recs if r.get("role") != "holdout")
+        print(fit(f"{args.model}: trained on {trained}; held out (validation only): {held}"))
+    else:
+        print(fit(f"{args.model}: trained on {prov.get('recording', 'unknown recordings')}"))
     if prov.get(VALIDITY_KEY):
         print(f"  {validity_text(prov[VALIDITY_KEY])}")
     print(best_text(validation_of(bundle)))
