@@ -23,15 +23,6 @@ trace (the cubic resampling overshoots at the corners of a flat top):
   1.5 quanta. ``q`` is the smallest step between two consecutive samples of the window
   (one code for codes; a text column's last digit; for unquantised floats so small that
   any flat top counts). A run of two equal samples is an ordinary quantised peak.
-
-  Noise widens that bound: it can hold a run at one code over a curve that falls by the
-  noise's range across the run (some 3 sigma over 3 to 6 samples), so one run length beyond
-  by 9 times that, and the sample there adds its own: a run is a flat top only where the drop
-  also exceeds :data:`FLAT_DROP_SIGMAS` sigma, ``sigma`` the window's noise (from the mean
-  absolute second difference of its samples, with the quantisation's ``q / sqrt(12)``). It
-  matters where a degree has few samples (6000 rpm at 100 kS/s: 2.8 a degree), where a
-  noisy peak's runs of three to five equal codes otherwise read as clipped in some 1 to 4 %
-  of the cycles (tests/process/test_saturation.py).
 """
 
 from __future__ import annotations
@@ -45,7 +36,7 @@ import numpy as np
 from ..recording.blocks import AnalogBlock
 from .coalesce import AnalogRun
 
-__all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "FLAT_DROP_SIGMAS", "SaturationState", "adc_rails", "saturated_fraction",
+__all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "SaturationState", "adc_rails", "saturated_fraction",
            "saturation_add", "cycle_saturation", "window_saturation"]
 
 #: Fewest consecutive equal samples at the cycle's highest sample that can be a flat top.
@@ -56,8 +47,6 @@ HOLD_S = 10.0
 #: A flat top falls by more than this many quanta one run length beyond each of its ends;
 #: a quantised smooth peak by at most 10 (module docstring).
 FLAT_DROP_QUANTA = 12.0
-#: ... and by more than this many times the window's noise RMS (module docstring).
-FLAT_DROP_SIGMAS = 30.0
 
 
 def adc_rails(metadata: dict, dtype: np.dtype | None = None) -> tuple[int, int] | None:
@@ -154,7 +143,6 @@ def _flat_top_samples(x, top, codes):
     n = x.shape[0]
     n_bad = 0
     q = -1.0  # found when a run needs it
-    sigma = -1.0  # likewise
     i, end = _first_at(x, top), _last_at(x, top) + 1  # the runs lie between
     while i < end:
         if x[i] != top:
@@ -174,10 +162,7 @@ def _flat_top_samples(x, top, codes):
             if n_drops and q < 0.0:
                 q = _quantum(x, codes)
             if n_drops and drop > FLAT_DROP_QUANTA * q:
-                if sigma < 0.0:
-                    sigma = _noise_rms(x, q)
-                if drop > FLAT_DROP_QUANTA * q + FLAT_DROP_SIGMAS * sigma:
-                    n_bad += run
+                n_bad += run
         i = b
     return n_bad
 
@@ -228,23 +213,6 @@ def _quantum(x, codes):
             if codes and q == 1.0:
                 break
     return q if q < np.inf else 0.0
-
-
-@numba.njit(cache=True, nogil=True)
-def _noise_rms(x, q):
-    """The noise RMS of the window ``x`` with quantum ``q``: the mean absolute second difference of
-    consecutive finite samples over ``sqrt(6) sqrt(2 / pi)`` (that of white Gaussian noise of RMS 1; the
-    pressure's own curvature adds little but at the peaks, and only makes it larger), combined with the
-    quantisation's ``q / sqrt(12)``."""
-    total = 0.0
-    m = 0
-    for i in range(1, x.shape[0] - 1):
-        d = float(x[i + 1]) - 2.0 * float(x[i]) + float(x[i - 1])
-        if np.isfinite(d):
-            total += abs(d)
-            m += 1
-    s = total / m / (np.sqrt(6.0) * np.sqrt(2.0 / np.pi)) if m else 0.0
-    return np.sqrt(s * s + q * q / 12.0)
 
 
 @dataclass(frozen=True)

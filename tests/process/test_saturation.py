@@ -9,7 +9,6 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.process.saturation import (
     FLAT_DROP_QUANTA,
-    FLAT_DROP_SIGMAS,
     FLAT_MIN_RUN,
     SaturationState,
     adc_rails,
@@ -38,42 +37,6 @@ def test_quantised_peaks_are_not_clipped(bits, n_per_deg, width_deg):
         assert saturated_fraction(codes, (-(1 << (bits - 1)), (1 << (bits - 1)) - 1)) == 0.0
         # the same as a float column printed to the quantum
         assert saturated_fraction(codes * q, None) == 0.0
-
-
-def _noisy_peaks(n_per_deg: float, noise_codes: float, n: int, seed: int, clip_codes: float = np.inf):
-    """``n`` combustion-like peaks (35 bar, 10 deg wide) of a 14-bit +-150 bar ADC (0.0183 bar a code),
-    ``noise_codes`` RMS of white noise, ``n_per_deg`` samples a degree, each with its own phase between
-    samples; the signal clipped ``clip_codes`` below the pressure's peak (after the noise: the amplifier)."""
-    rng = np.random.default_rng(seed)
-    q = 300.0 / (1 << 14)
-    th = np.arange(-360.0, 360.0, 1.0 / n_per_deg)
-    for _ in range(n):
-        p = 1.0 + 34.0 * np.exp(-0.5 * ((th - rng.uniform(-0.5, 0.5) / n_per_deg) / 10.0) ** 2)
-        v = p + rng.normal(0.0, noise_codes * q, th.size)
-        if np.isfinite(clip_codes):
-            v = np.minimum(v, p.max() - clip_codes * q)
-        yield np.rint(v / q).astype(np.int16)
-
-
-@pytest.mark.parametrize(("n_per_deg", "noise_codes"), [(2.78, 0.3), (2.78, 1.1)])
-def test_noisy_peaks_sampled_coarsely_are_not_clipped(n_per_deg, noise_codes):
-    """6000 rpm at 100 kS/s is 2.78 samples a degree: a peak with noise of 0.3 or 1.1 codes (the
-    simulator's 0.02 bar) shows runs of three to five equal codes at its top that the noiseless bound
-    took for a flat top (5 and 17 of the 400 peaks before the noise was allowed for); none is clipped.
-    The simulated test bed at 6000 rpm 30 N m had 5 of 475 cylinder-cycles flagged SATURATED."""
-    rails = (-8192, 8191)
-    flagged = [saturated_fraction(codes, rails) for codes in _noisy_peaks(n_per_deg, noise_codes, 400, seed=7)]
-    assert sum(f > 0.0 for f in flagged) == 0
-
-
-@pytest.mark.parametrize("noise_codes", [0.3, 1.1, 4.0])
-def test_noisy_clipped_peaks_are_found(noise_codes):
-    """The same noisy peaks clipped 1 bar (55 codes) below their top by the amplifier: every one is a
-    flat top, at 2.78 and 20 samples a degree."""
-    rails = (-8192, 8191)
-    for n_per_deg in (2.78, 20.0):
-        fr = [saturated_fraction(c, rails) for c in _noisy_peaks(n_per_deg, noise_codes, 50, seed=8, clip_codes=55.0)]
-        assert min(fr) > 0.0
 
 
 @pytest.mark.parametrize("clip", [0.64, 0.9, 0.99])
@@ -167,19 +130,9 @@ def _reference_fraction(samples: np.ndarray, rails) -> float:
             if run < FLAT_MIN_RUN or run == n:
                 continue
             drops = [top - xf[i] for i in (a - run, b - 1 + run) if 0 <= i < n and finite[i]]
-            if drops and min(drops) > FLAT_DROP_QUANTA * q + FLAT_DROP_SIGMAS * _reference_noise(xf, q):
+            if drops and min(drops) > FLAT_DROP_QUANTA * q:
                 bad[a:b] = True
     return float(bad.mean())
-
-
-def _reference_noise(xf: np.ndarray, q: float) -> float:
-    """The window's noise RMS as the rule takes it: the mean |second difference| of the finite
-    ones over that of unit white noise, with the quantisation's q / sqrt(12) (summed in order)."""
-    with np.errstate(invalid="ignore"):
-        d2 = xf[2:] - 2.0 * xf[1:-1] + xf[:-2]
-    d2 = np.abs(d2[np.isfinite(d2)])
-    s = float(np.cumsum(d2)[-1]) / d2.size / (np.sqrt(6.0) * np.sqrt(2.0 / np.pi)) if d2.size else 0.0
-    return float(np.sqrt(s * s + q * q / 12.0))
 
 
 def _windows_of_every_kind(rng) -> list:
