@@ -275,8 +275,8 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
-#: The provenance keys of a processed recording's crank calibration (process/derived.py), and how
-#: their value begins when the recording was processed without one (``none (nominal 1 deg marks)``).
+#: The provenance keys of a processed recording's crank calibration, and how their value begins when
+#: the recording was processed without one (``none (nominal 1 deg marks)``; written by process/derived.py).
 CALIBRATION_KEYS = ("encoder_calibration", "tooth_calibration")
 UNCALIBRATED_PREFIX = "none"
 

@@ -66,6 +66,7 @@ PRINTED_BY = {
     ("process/offline.py", "--engine-override"): (*CHECKED_ENGINE, "batch"),
     ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
+    ("model/multi.py", "--encoder"): ("process",),  # predict/evaluate: process the recording with it
     ("process/tdc.py", "--fired"): ("tdc",),
     ("viz/stream.py", "--viewer"): VIEWERS,
 }

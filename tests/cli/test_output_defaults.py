@@ -183,4 +183,4 @@ def test_train_into_an_existing_folder_writes_the_default_stem_inside_it(made, t
     assert main(["train", str(d / "p.mcap"), "-o", str(d / "models") + "/", *TRAIN]) == 0
     assert (d / "models" / "p_model.json").is_file() and (d / "models" / "p_model.npz").is_file()
     assert not list(d.glob("models.*"))
-    assert f"training the model {d / 'models' / 'p_model'} on" in capsys.readouterr().out
+    assert f"training the model {d / 'models' / 'p_model'} on" in " ".join(capsys.readouterr().out.split())  # wraps
