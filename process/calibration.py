@@ -27,6 +27,15 @@ from .edges import CounterOrigin, counter_origin_from_metadata, edges_init, edge
 from .revolutions import Revolutions, RevolutionState, revolutions_step
 
 CALIBRATION_KIND = "crankpress.encoder_calibration"
+#: How a processed recording's calibration provenance begins when it was processed without one
+#: (``none (nominal 1 deg marks)``; read back by :func:`crankpress.process.dataset.crank_calibrated`).
+UNCALIBRATED_PREFIX = "none"
+
+
+def nominal_marks_source(ppr: int = 360) -> str:
+    """The provenance of uncalibrated encoder marks, exactly ``360 / ppr`` deg apart."""
+    return f"{UNCALIBRATED_PREFIX} (nominal {360.0 / ppr:g} deg marks)"
+
 CALIBRATION_VERSION = 1
 #: Degree of the spline through the 1-ppr times. The paper uses a cubic; a quintic
 #: recovers the simulator's pattern 20x better (residual 0.3 % instead of 7 % of the
@@ -175,7 +184,7 @@ class EncoderCalibration(LearnedTable):
     @classmethod
     def nominal(cls, ppr: int = 360) -> EncoderCalibration:
         """The uncalibrated table: marks exactly ``360/ppr`` apart."""
-        return cls(np.arange(ppr) * (360.0 / ppr), source="nominal (uncalibrated)")
+        return cls(np.arange(ppr) * (360.0 / ppr), source=nominal_marks_source(ppr))
 
     def to_json(self) -> str:
         return table_to_json(self, CALIBRATION_KIND, CALIBRATION_VERSION, "mark_deg")

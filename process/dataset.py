@@ -19,6 +19,7 @@ import numpy as np
 from ..conventions import owner_window_deg
 from ..engine_description import EngineDescription
 from ..recording import blocks as B
+from .calibration import UNCALIBRATED_PREFIX
 from .metrics import COMBUSTION_FIELDS, FigureStatistics, figure_statistics
 
 METRIC_FIELDS = ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "imep_gross_bar", "pmep_bar",
@@ -275,10 +276,8 @@ def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) ->
     return tuple(seen) if len(seen) == n_cyl else tuple(range(1, n_cyl + 1))
 
 
-#: The provenance keys of a processed recording's crank calibration, and how their value begins when
-#: the recording was processed without one (``none (nominal 1 deg marks)``; written by process/derived.py).
+#: The provenance keys of a processed recording's crank calibration (written by process/derived.py).
 CALIBRATION_KEYS = ("encoder_calibration", "tooth_calibration")
-UNCALIBRATED_PREFIX = "none"
 
 
 def crank_calibrated(metadata: dict) -> bool | None:

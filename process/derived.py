@@ -19,7 +19,7 @@ from .. import __version__
 from ..background import Behind
 from ..recording.blocks import Block
 from ..recording.recorder import Recorder
-from .dataset import UNCALIBRATED_PREFIX
+from .calibration import UNCALIBRATED_PREFIX, nominal_marks_source
 from .pipeline import PipelineConfig
 
 #: The frame of the tooth path's angles when the reference tooth's angle from TDC is unknown.
@@ -33,7 +33,7 @@ KEPT_METADATA = {"encoder": ("source", "engine", "sensors", "test_point", "simul
                  "teeth": ("source", "engine", "sensors", "test_point"),
                  "angle": ("source", "engine", "sensors", "test_point", "angle_domain")}
 _CALIBRATION_KEY = {"encoder": "encoder_calibration", "teeth": "tooth_calibration", "angle": "angle_axis"}
-_NO_CALIBRATION = {"encoder": f"{UNCALIBRATED_PREFIX} (nominal 1 deg marks)",
+_NO_CALIBRATION = {"encoder": nominal_marks_source(),
                    "teeth": f"{UNCALIBRATED_PREFIX} (nominal pitch)",
                    "angle": "the export's crank-angle column (no crank signal)"}
 _ATTACHMENT = {"encoder": "encoder.json", "teeth": "teeth.json", "angle": ""}

@@ -96,11 +96,6 @@ class MisfireConfig:
         return len(self.firing_tdc_deg)
 
     @property
-    def interval_deg(self) -> float:
-        """The mean firing interval, ``720 / n``, deg (each firing's own: :func:`_firings`)."""
-        return CYCLE_DEG / self.n_cylinders
-
-    @property
     def taps(self) -> int:
         return self.predictor_cycles * self.n_cylinders * self.sub_windows
 

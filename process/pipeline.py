@@ -216,8 +216,7 @@ class PipelineConfig:
 
             ppr = encoder_ppr(info.metadata)
             if ppr is not None and ppr != 360:  # 360: None, the chain's nominal table (pipeline_init)
-                calibration = EncoderCalibration(np.arange(ppr) * (360.0 / ppr),
-                                                 source=f"none (nominal {360.0 / ppr:g} deg marks)")
+                calibration = EncoderCalibration.nominal(ppr)
         peg = desc.pegging or {}
         method = overrides.pop("pegging_method", "auto")
         if method == "auto" and peg.get("method"):
