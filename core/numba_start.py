@@ -8,7 +8,8 @@ the BLAS dot over a loop in kernels that call ``np.dot`` (the processing chain c
 LAPACK; :func:`crankpress.process.misfire._solve_ridged` is written out for that). scipy is a
 dependency, so BLAS is there: :func:`defer_blas_probe` imports ``numba.np.arraymath`` with the
 probe passed, and puts numba's own check back for the kernels that do call BLAS, which still
-run it when they are compiled or loaded.
+run it when they are compiled or loaded. A stop signal waits until that import is done
+(:func:`crankpress.cli.signals.stop_signals_held`).
 """
 
 from __future__ import annotations
@@ -24,16 +25,19 @@ def defer_blas_probe() -> None:
     ``numba.np.linalg.ensure_blas``, read by ``arraymath`` at its import)."""
     if "numba.np.arraymath" in sys.modules:
         return
-    import numba.np.linalg as linalg
+    from .cli.signals import stop_signals_held
 
-    probe = getattr(linalg, "ensure_blas", None)
-    if probe is None:
-        return
-    linalg.ensure_blas = _scipy_is_a_dependency
-    try:
-        import numba.np.arraymath  # noqa: F401  # (imported here, without the probe)
-    finally:
-        linalg.ensure_blas = probe
+    with stop_signals_held():  # a stop signal comes after numba's set-up, not inside it
+        import numba.np.linalg as linalg
+
+        probe = getattr(linalg, "ensure_blas", None)
+        if probe is None:
+            return
+        linalg.ensure_blas = _scipy_is_a_dependency
+        try:
+            import numba.np.arraymath  # noqa: F401  # (imported here, without the probe)
+        finally:
+            linalg.ensure_blas = probe
 
 
 def _scipy_is_a_dependency() -> None:

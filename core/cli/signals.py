@@ -156,6 +156,22 @@ def command_signals(phase: str, previous: dict[int, Any] | None = None) -> dict[
 
 
 @contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Inside, a stop signal waits (blocked in this thread, as :mod:`crankpress.__main__` holds them
+    during its imports) and is handled on leaving: for native set-up that an interrupt would leave
+    half made (numba building its target: an llvmlite handle cut in its constructor was freed twice at
+    exit, ``free(): double free``). Nothing where signals cannot be blocked."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+@contextlib.contextmanager
 def signals_end_recording() -> Iterator[None]:
     """SIGINT, SIGTERM and SIGHUP end a recording like Ctrl-C while inside.
 
