@@ -20,7 +20,8 @@ __all__ = ["defer_blas_probe"]
 
 
 def defer_blas_probe() -> None:
-    """Import ``numba.np.arraymath`` without its BLAS probe (scipy.linalg); nothing when it is
+    """Import ``numba.np.arraymath`` without its BLAS probe (scipy.linalg) and build numba's CPU
+    target, as the first kernel would, with the stop signals held; nothing when it is
     already imported or numba's layout is not the one this was written for (numba 0.59-0.68:
     ``numba.np.linalg.ensure_blas``, read by ``arraymath`` at its import)."""
     if "numba.np.arraymath" in sys.modules:
@@ -38,6 +39,9 @@ def defer_blas_probe() -> None:
             import numba.np.arraymath  # noqa: F401  # (imported here, without the probe)
         finally:
             linalg.ensure_blas = probe
+        from numba.core.registry import cpu_target
+
+        cpu_target.target_context.refresh()  # the rest of the first kernel's set-up (registries, runtime)
 
 
 def _scipy_is_a_dependency() -> None:
