@@ -9,7 +9,7 @@ LAPACK; :func:`crankpress.process.misfire._solve_ridged` is written out for that
 dependency, so BLAS is there: :func:`defer_blas_probe` imports ``numba.np.arraymath`` with the
 probe passed, and puts numba's own check back for the kernels that do call BLAS, which still
 run it when they are compiled or loaded. A stop signal waits until that import is done
-(:func:`crankpress.cli.signals.stop_signals_held`).
+(:func:`crankpress.stop_signals.stop_signals_held`).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def defer_blas_probe() -> None:
     ``numba.np.linalg.ensure_blas``, read by ``arraymath`` at its import)."""
     if "numba.np.arraymath" in sys.modules:
         return
-    from .cli.signals import stop_signals_held
+    from .stop_signals import stop_signals_held
 
     with stop_signals_held():  # a stop signal comes after numba's set-up, not inside it
         import numba.np.linalg as linalg

@@ -15,6 +15,8 @@ import signal
 import sys
 from pathlib import Path
 
+from ..stop_signals import STOP_SIGNALS
+
 TYPE_CHECKING = False  # typing itself costs ~5 ms of the start-up
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -28,8 +30,6 @@ if TYPE_CHECKING:
 #: Exit status of a command ended by a signal (all alike: 128 + SIGINT, as a shell reports Ctrl-C).
 INTERRUPTED_STATUS = 130
 
-#: The signals that end a command like Ctrl-C (those the platform has).
-STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 #: The signal raised as KeyboardInterrupt in the running command (at most one per command).
 _raised: list[str] = []
@@ -153,22 +153,6 @@ def command_signals(phase: str, previous: dict[int, Any] | None = None) -> dict[
     if phase == "start" and hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # held by crankpress.__main__ until now
     return replaced
-
-
-@contextlib.contextmanager
-def stop_signals_held() -> Iterator[None]:
-    """Inside, a stop signal waits (blocked in this thread, as :mod:`crankpress.__main__` holds them
-    during its imports) and is handled on leaving: for native set-up that an interrupt would leave
-    half made (numba building its target: an llvmlite handle cut in its constructor was freed twice at
-    exit, ``free(): double free``). Nothing where signals cannot be blocked."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 @contextlib.contextmanager

@@ -7,7 +7,7 @@ import sys
 
 _CASE = """
 import json, os, signal
-from crankpress.cli.signals import stop_signals_held
+from crankpress.stop_signals import stop_signals_held
 left, seen = [], []
 signal.signal(signal.SIGTERM, lambda s, f: seen.append(len(left)))
 with stop_signals_held():

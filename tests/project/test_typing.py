@@ -32,6 +32,7 @@ ANNOTATED_MODULES = [
     "crankpress.documents",
     "crankpress.number_format",
     "crankpress.numba_start",
+    "crankpress.stop_signals",
     "crankpress.wording",
     "crankpress.progress",
     "crankpress.cli.warm",
