@@ -23,6 +23,16 @@ trace (the cubic resampling overshoots at the corners of a flat top):
   1.5 quanta. ``q`` is the smallest step between two consecutive samples of the window
   (one code for codes; a text column's last digit; for unquantised floats so small that
   any flat top counts). A run of two equal samples is an ordinary quantised peak.
+
+  Noise can hold a smooth peak's top at one code for longer than the quantum alone, and at a
+  few samples a degree (6000 rpm at 100 kS/s, 2000 rpm at 20 kS/s) its flanks then fall by more
+  than 12 quanta within one run length. So a run must also stand below the peak its flanks
+  describe: a parabola fitted by least squares to the :data:`FLAT_FIT_MIN` (at least; a quarter
+  of the run's length) finite samples either side of the run is a smooth peak held at the top
+  when it is concave and its value at the run's centre lies within :data:`FLAT_MARGIN_QUANTA`
+  quanta plus :data:`FLAT_MARGIN_SD` standard errors of that value (from the fit's residual) of
+  the run; a clipped trace's flanks point above it. A cut shallower than that margin is not
+  found (a Pmax low by at most the margin).
 """
 
 from __future__ import annotations
@@ -36,7 +46,8 @@ import numpy as np
 from ..recording.blocks import AnalogBlock
 from .coalesce import AnalogRun
 
-__all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "SaturationState", "adc_rails", "saturated_fraction",
+__all__ = ["FLAT_MIN_RUN", "FLAT_DROP_QUANTA", "FLAT_FIT_MIN", "FLAT_MARGIN_QUANTA", "FLAT_MARGIN_SD",
+           "SaturationState", "adc_rails", "saturated_fraction",
            "saturation_add", "cycle_saturation", "window_saturation"]
 
 #: Fewest consecutive equal samples at the cycle's highest sample that can be a flat top.
@@ -47,6 +58,12 @@ HOLD_S = 10.0
 #: A flat top falls by more than this many quanta one run length beyond each of its ends;
 #: a quantised smooth peak by at most 10 (module docstring).
 FLAT_DROP_QUANTA = 12.0
+#: Fewest samples either side of a run that its parabola is fitted to (a quarter of the run when more).
+FLAT_FIT_MIN = 4
+#: A run is a smooth peak held at the top when the parabola through its flanks comes within this
+#: many quanta plus :data:`FLAT_MARGIN_SD` standard errors of it at the run's centre.
+FLAT_MARGIN_QUANTA = 1.5
+FLAT_MARGIN_SD = 3.0
 
 
 def adc_rails(metadata: dict, dtype: np.dtype | None = None) -> tuple[int, int] | None:
@@ -161,10 +178,70 @@ def _flat_top_samples(x, top, codes):
                     drop = min(drop, float(top) - float(x[j]))
             if n_drops and q < 0.0:
                 q = _quantum(x, codes)
-            if n_drops and drop > FLAT_DROP_QUANTA * q:
+            if n_drops and drop > FLAT_DROP_QUANTA * q and not _held_peak(x, i, b, top, q):
                 n_bad += run
         i = b
     return n_bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _held_peak(x, i, b, top, q):
+    """The run ``x[i:b]`` at ``top`` is a smooth peak held there by the quantum and the noise: the
+    parabola fitted to the finite samples either side (:data:`FLAT_FIT_MIN`, or a quarter of the run)
+    is concave and, at the run's centre, within ``FLAT_MARGIN_QUANTA q + FLAT_MARGIN_SD`` standard
+    errors of ``top`` (module docstring). False when too few samples or a singular fit say nothing."""
+    n = x.shape[0]
+    run = b - i
+    m = max(FLAT_FIT_MIN, run // 4)
+    centre = 0.5 * (i + b - 1)
+    half = 0.5 * run + m
+    s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
+    for j in range(max(i - m, 0), min(b + m, n)):
+        if j >= i and j < b:
+            continue
+        v = float(x[j])
+        if not np.isfinite(v):
+            continue
+        u = (j - centre) / half
+        y = v - float(top)
+        uu = u * u
+        s0 += 1.0
+        s1 += u
+        s2 += uu
+        s3 += uu * u
+        s4 += uu * uu
+        t0 += y
+        t1 += y * u
+        t2 += y * uu
+    if s0 < 4.0:
+        return False
+    # the normal equations [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]] beta = [t0 t1 t2], by cofactors
+    c00 = s2 * s4 - s3 * s3
+    c01 = s2 * s3 - s1 * s4
+    c02 = s1 * s3 - s2 * s2
+    det = s0 * c00 + s1 * c01 + s2 * c02
+    if not det > 1e-12 * s0 * s2 * s4:
+        return False
+    c11 = s0 * s4 - s2 * s2
+    c12 = s1 * s2 - s0 * s3
+    c22 = s0 * s2 - s1 * s1
+    b0 = (c00 * t0 + c01 * t1 + c02 * t2) / det
+    b1 = (c01 * t0 + c11 * t1 + c12 * t2) / det
+    b2 = (c02 * t0 + c12 * t1 + c22 * t2) / det
+    if not b2 < 0.0:
+        return False
+    ssr = 0.0
+    for j in range(max(i - m, 0), min(b + m, n)):
+        if j >= i and j < b:
+            continue
+        v = float(x[j])
+        if not np.isfinite(v):
+            continue
+        u = (j - centre) / half
+        r = v - float(top) - (b0 + b1 * u + b2 * u * u)
+        ssr += r * r
+    sd = np.sqrt(ssr / (s0 - 3.0) * c00 / det)
+    return abs(b0) <= FLAT_MARGIN_QUANTA * q + FLAT_MARGIN_SD * sd
 
 
 @numba.njit(cache=True, nogil=True)

@@ -9,6 +9,9 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.process.saturation import (
     FLAT_DROP_QUANTA,
+    FLAT_FIT_MIN,
+    FLAT_MARGIN_QUANTA,
+    FLAT_MARGIN_SD,
     FLAT_MIN_RUN,
     SaturationState,
     adc_rails,
@@ -50,6 +53,43 @@ def test_clipped_float_column_is_found(clip):
     assert frac > 0.0
     # printed to 4 decimals (a text export): still found
     assert saturated_fraction(np.round(clipped, 4), None) > 0.0
+
+
+def _noisy_coarse_peak(rng, cut_quanta: float | None, q: float = 0.0183) -> np.ndarray:
+    """A 34 bar peak (8 deg wide) at 2.8 samples a degree (6000 rpm at 100 kS/s), 0.02 bar of noise,
+    16-bit codes of 0.0183 bar; cut ``cut_quanta`` below its peak (None: not cut)."""
+    th = np.arange(-60.0, 60.0, 1 / 2.8) + rng.uniform(0.0, 1 / 2.8)
+    p = 1.0 + 34.0 * np.exp(-0.5 * (th / 8.0) ** 2) + rng.normal(0.0, 0.02, th.size)
+    if cut_quanta is not None:
+        p = np.minimum(p, 35.0 - cut_quanta * q)
+    return np.rint(p / q).astype(np.int16)
+
+
+def _falls_off_a_run(codes: np.ndarray) -> bool:
+    """A run of FLAT_MIN_RUN codes at the top from which the trace falls by FLAT_DROP_QUANTA one run
+    length beyond both ends: the drop test alone (which noise at the top can pass)."""
+    x = codes.astype(np.float64)
+    at = x == x.max()
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], at.view(np.int8), [0]))))
+    for a, b in zip(edges[::2], edges[1::2]):
+        drops = [x.max() - x[i] for i in (a - (b - a), 2 * b - a - 1) if 0 <= i < x.size]
+        if b - a >= FLAT_MIN_RUN and drops and min(drops) > FLAT_DROP_QUANTA:
+            return True
+    return False
+
+
+def test_noise_held_at_a_coarse_peak_is_not_clipped_and_a_cut_is():
+    """At ~3 samples a degree noise holds a smooth peak at one code for 4-5 samples, and its flanks fall
+    by more than 12 quanta beyond: the drop test alone flagged 1.5 % of such windows (6000 rpm on the
+    simulator: 5 of 475 cycles). The parabola through the flanks says that the peak is there, not
+    above: at most 1 in 1000 are flagged. Cut 10 quanta (0.5 % of Pmax) below the peak, all but 1 in
+    1000 are."""
+    rng = np.random.default_rng(1)
+    smooth = [_noisy_coarse_peak(rng, None) for _ in range(2000)]
+    assert sum(map(_falls_off_a_run, smooth)) >= 15  # the case this is about occurs
+    assert sum(saturated_fraction(w, None) > 0.0 for w in smooth) <= 2
+    cut = [_noisy_coarse_peak(rng, 10.0) for _ in range(2000)]
+    assert sum(saturated_fraction(w, None) > 0.0 for w in cut) >= 1998
 
 
 def test_codes_at_the_rail():
@@ -130,9 +170,43 @@ def _reference_fraction(samples: np.ndarray, rails) -> float:
             if run < FLAT_MIN_RUN or run == n:
                 continue
             drops = [top - xf[i] for i in (a - run, b - 1 + run) if 0 <= i < n and finite[i]]
-            if drops and min(drops) > FLAT_DROP_QUANTA * q:
+            if drops and min(drops) > FLAT_DROP_QUANTA * q and not _reference_held_peak(xf, a, b, top, q):
                 bad[a:b] = True
     return float(bad.mean())
+
+
+def _reference_held_peak(xf: np.ndarray, a: int, b: int, top: float, q: float) -> bool:
+    """The parabola through the run's flanks (the same sums, in the same order, as the kernel), concave
+    and within the margin of the run at its centre."""
+    m = max(FLAT_FIT_MIN, (b - a) // 4)
+    centre, half = 0.5 * (a + b - 1), 0.5 * (b - a) + m
+    js = [j for j in range(max(a - m, 0), min(b + m, xf.size)) if not a <= j < b and np.isfinite(xf[j])]
+    if len(js) < 4:
+        return False
+    u = np.array([(j - centre) / half for j in js])
+    y = xf[js] - top
+    sums = [0.0] * 8  # s0..s4, t0..t2, accumulated sample by sample as the kernel does
+    for uj, yj in zip(u.tolist(), y.tolist()):
+        uu = uj * uj
+        for k, v in enumerate((1.0, uj, uu, uu * uj, uu * uu, yj, yj * uj, yj * uu)):
+            sums[k] += v
+    s0, s1, s2, s3, s4, t0, t1, t2 = sums
+    c00, c01, c02 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
+    det = s0 * c00 + s1 * c01 + s2 * c02
+    if not det > 1e-12 * s0 * s2 * s4:
+        return False
+    c11, c12, c22 = s0 * s4 - s2 * s2, s1 * s2 - s0 * s3, s0 * s2 - s1 * s1
+    b0 = (c00 * t0 + c01 * t1 + c02 * t2) / det
+    b1 = (c01 * t0 + c11 * t1 + c12 * t2) / det
+    b2 = (c02 * t0 + c12 * t1 + c22 * t2) / det
+    if not b2 < 0.0:
+        return False
+    ssr = 0.0
+    for uj, yj in zip(u.tolist(), y.tolist()):
+        r = yj - (b0 + b1 * uj + b2 * uj * uj)
+        ssr += r * r
+    sd = float(np.sqrt(ssr / (s0 - 3.0) * c00 / det))
+    return abs(b0) <= FLAT_MARGIN_QUANTA * q + FLAT_MARGIN_SD * sd
 
 
 def _windows_of_every_kind(rng) -> list:
