@@ -62,9 +62,10 @@ def implausible_cycles(pred_bar: np.ndarray) -> tuple[np.ndarray, list[str]]:
     return bad, details
 
 
-def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[list[B.Marker], list[str]]:
-    """A Marker per cycle of ``cs`` outside the model's validity range
-    (:func:`crankpress.model.multi.outside_range`), and the reasons.
+def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, list[B.Marker], list[str]]:
+    """Which cycles of ``cs`` lie outside the model's validity range
+    (:func:`crankpress.model.multi.outside_range`; a boolean per cycle), a Marker per such cycle,
+    and the reasons.
 
     ``kind`` :data:`OUTSIDE_KIND`, ``topic`` ``/model/cycles``, ``extra``: ``cycle`` (the
     engine cycle number) and ``speed_rpm`` (its mean speed), both as text.
@@ -77,7 +78,7 @@ def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[list[B.Marker], list[
     markers = [B.Marker(float(cs.time_s[i]) if cs.time_s is not None else 0.0, OUTSIDE_KIND, detail,
                         PREDICTED_CYCLES_TOPIC, {"cycle": str(int(cs.cycles[i])), "speed_rpm": f"{rpm[i]:.1f}"})
                for i in np.flatnonzero(flags)]
-    return markers, reasons
+    return flags, markers, reasons
 
 
 def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKey | None = None, *,
@@ -206,7 +207,7 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
                           "crankpress": __version__}
     pred = est.predict(input_arrays(cs, bundle.inputs))
     bad, details = implausible_cycles(pred)
-    markers, reasons = outside_markers(bundle, cs)
+    outside, markers, reasons = outside_markers(bundle, cs)
     for r in reasons:
         if warn is not None:
             warn(r)
@@ -231,11 +232,16 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
         by_cycle.setdefault(k, []).append(B.Marker(float(times[i]), IMPLAUSIBLE_KIND, text, PREDICTED_CYCLES_TOPIC,
                                                    {"cycle": str(k)}))
     try:
-        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct)
+        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct, outside)
     except ValueError as exc:  # a damaged calibration or map term: name the model file
         raise ValueError(f"{model_path}: {exc}") from None
     if wide.any() and warn is not None:
         warn(_wide_warning(meta["prediction"]["band"], wide, len(cs)))
+    if band is not None and outside.any() and warn is not None:
+        from ..wording import plural
+
+        warn(f"{int(outside.sum())} of {plural(len(cs), 'cycle')} outside the model's validity range are written "
+             "without an error bar: it is calibrated on the trained points and between them, not beyond")
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
         for topic, block in predicted_blocks(bundle, cs, key, pred=pred, band=band):
             if topic == PREDICTED_MERGED_TOPIC:
@@ -245,10 +251,11 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()))
 
 
-def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None
-          ) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
+def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None,
+          outside: np.ndarray) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
     """The error bar of ``method``'s reconstruction ``pred`` of ``cs``: its half widths (None without a
-    calibration), which cycles are wider than the limit, and :func:`band_metadata`."""
+    calibration; NaN on implausible cycles and on those ``outside`` the validity range, where validation
+    cycles say nothing of the error), which cycles are wider than the limit, and :func:`band_metadata`."""
     from .uncertainty import BAND_FIELDS, MAX_BAND_PCT, band_of, wide_cycles
 
     limit = MAX_BAND_PCT if max_band_pct is None else float(max_band_pct)
@@ -258,11 +265,14 @@ def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, 
                      geometry=cs.engine.corrected_geometry(), p_cyl_meas_bar=cs.pressure_bar)
     band = band_of(bundle, method, cs, m)
     if band is not None:
-        band = {f: np.where(bad[:, None], np.nan, v) for f, v in band.items()}
+        blank = (bad | outside)[:, None]
+        band = {f: np.where(blank, np.nan, v) for f, v in band.items()}
         wide = wide_cycles(band[BAND_FIELDS["pmax_pct"]], m.pmax_pred_bar, limit)
     else:
         wide = np.zeros(len(cs), dtype=bool)
-    return band, wide, band_metadata(bundle, method, limit, int(wide.sum()))
+    doc = band_metadata(bundle, method, limit, int(wide.sum()))
+    doc["outside_cycles"] = int(outside.sum()) if band is not None else 0
+    return band, wide, doc
 
 
 def band_metadata(bundle: Bundle, method: EstimatorKey, max_band_pct: float, wide: int) -> dict[str, Any]:
@@ -271,7 +281,8 @@ def band_metadata(bundle: Bundle, method: EstimatorKey, max_band_pct: float, wid
     ``confidence``, ``sigma`` (the calibrated 1-sigmas, pooled over the trained points),
     ``per_point`` (whether the cycle term is interpolated between the trained points' own sigmas),
     ``map_term`` (whether the model's map term adds to them), ``sigmas`` (the band's half width in
-    sigmas), ``max_band_pct`` and ``wide_cycles``."""
+    sigmas), ``max_band_pct`` and ``wide_cycles`` (:func:`write_predictions` adds ``outside_cycles``: those
+    outside the validity range, written without a band)."""
     from .uncertainty import BAND_SIGMAS, CONFIDENCE, COVERAGE, FIGURES, FORMAT, MAP_KEY, UNCERTAINTY_KEY, sigma_of
 
     cal = sigma_of(bundle.provenance, label_of(method))

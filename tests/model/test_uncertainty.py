@@ -348,6 +348,41 @@ def test_predict_adds_the_map_term_at_the_cycles_speed(engine_b, tmp_path):
 
 
 @pytest.mark.slow
+def test_no_band_outside_the_validity_range(engine_b, tmp_path, capsys):
+    """A model whose trained speeds (here edited to 1500-1600 rpm) do not hold the recording's 1200 rpm:
+    the validation cycles say nothing of the error there (a one-point model's band stayed +-0.16 %
+    against a 36 % error), so its cycles are written without a band, counted and warned of; inside the
+    range the band is written as before."""
+    from crankpress.cli import main
+    from crankpress.model.multi import VALIDITY_KEY
+    from crankpress.recording import blocks as B
+    from crankpress.recording.reader import open_recording
+
+    def edit(doc):
+        doc["provenance"][VALIDITY_KEY]["speed_rpm"] = [1500.0, 1600.0]
+
+    model = _edited_model(engine_b, tmp_path, edit)
+    out = tmp_path / "pred.mcap"
+    assert main(["predict", "--model", str(model), str(engine_b / "b_p.mcap"), "-o", str(out)]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    assert "outside the model's validity range are written without an error bar" in err
+    rec = open_recording(out)
+    cm = [b for _, _, b in rec.iter_messages(["/model/cycles"]) if isinstance(b, B.CycleMetrics)]
+    n = len({m.cycle for m in cm})
+    assert n > 100 and rec.metadata["prediction"]["band"]["outside_cycles"] == n
+    assert rec.metadata["prediction"]["outside_validity_cycles"] == n
+    assert all(np.isnan([m.pmax_band_bar, m.theta_pmax_band_deg, m.imep_net_band_bar]).all() for m in cm)
+    assert all(np.isfinite(m.pmax_bar) for m in cm)  # the reconstruction itself is written
+    inside = tmp_path / "inside.mcap"
+    assert main(["predict", "--model", str(engine_b / "m.json"), str(engine_b / "b_p.mcap"), "-o", str(inside),
+                 "-q"]) == 0
+    rec = open_recording(inside)
+    assert rec.metadata["prediction"]["band"]["outside_cycles"] == 0
+    assert all(np.isfinite(b.pmax_band_bar) for _, _, b in rec.iter_messages(["/model/cycles"])
+               if isinstance(b, B.CycleMetrics))
+
+
+@pytest.mark.slow
 def test_a_damaged_calibration_is_named_with_the_model_file(engine_b, tmp_path, capsys):
     from crankpress.cli import main
 
