@@ -193,19 +193,19 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
     n_cyl = next(iter(pressure.values())).pressure_bar.shape[1] if pressure else 0
     cylinders = _indicated((metadata or {}).get("provenance", {}).get("indicated_cylinders"), metric_rows, n_cyl)
     column = {c: i for i, c in enumerate(cylinders)}
+    fine_step, take = step, slice(0, None, 1)
     if kin:
         kin_step = max(float(b.step_deg) for b in kin)
         if kin_step > step * (1.0 + 1e-9):  # a tooth wheel's kinematics on its pitch: a sample every kin_step
-            raise NoKinematicsError(
-                f"its crank speed and acceleration are on a {kin_step:g} deg grid (a tooth wheel's pitch), its "
-                f"pressure on {step:g} deg: its cycles (what train, predict, evaluate and plot read) need both on one "
-                f"grid; process the recording again with `crankpress process --step {kin_step:g}`")
+            take = pitch_samples(kin, step, n, first.theta0_deg)
+            step, n = kin_step, len(range(n)[take])
         lo, w, a = kinematics_on_grid(kin, step)
         size = w.shape[0]
     rows = []
     for k in sorted(merged):
         m = merged[k]
-        g0 = int(round(m.theta0_deg / step))
+        theta0 = m.theta0_deg + fine_step * take.start
+        g0 = int(round(theta0 / step))
         if not kin or g0 - lo < 0 or g0 - lo + n > size:
             dropped.append((k, "kinematics do not cover the cycle"))
             continue
@@ -220,7 +220,7 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         if clipped:  # a clipped trace is not the pressure: neither a target to train on nor a truth to score
             dropped.append((k, f"cylinder {clipped[0]} clipped at the ADC rail or a flat top (SATURATED)"))
             continue
-        rows.append((k, m.theta0_deg + step * np.arange(n), wk, ak, m.pressure_bar, pressure[k].pressure_bar,
+        rows.append((k, theta0 + step * np.arange(n), wk, ak, m.pressure_bar[take], pressure[k].pressure_bar[take],
                      m.time_s))
     metrics = {f: np.full((len(rows), n_cyl), np.nan) for f in METRIC_FIELDS}
     for i, (k, *_rest) in enumerate(rows):
@@ -263,6 +263,47 @@ def kinematics_on_grid(kin: list[B.Kinematics], step_deg: float) -> tuple[int, n
     return lo, w, a
 
 
+def pitch_note(cs: CycleSet) -> str | None:
+    """A sentence when ``cs``'s cycles are on a coarser grid than the recording's processed pressure
+    (a tooth wheel's pitch, :func:`pitch_samples`), else None."""
+    prov = cs.metadata.get("provenance") if isinstance(cs.metadata, dict) else None
+    processed = prov.get("step_deg") if isinstance(prov, dict) else None
+    if not isinstance(processed, (int, float)) or not cs.step_deg > float(processed) * (1.0 + 1e-9):
+        return None
+    return (f"its crank kinematics are on the tooth wheel's {cs.step_deg:g} deg pitch: the model works on that "
+            f"grid, with the pressure taken every {cs.step_deg / float(processed):g}th sample of the processed "
+            f"{float(processed):g} deg grid")
+
+
+def pitch_samples(kin: list[B.Kinematics], step_deg: float, n: int, theta0_deg: float) -> slice:
+    """Where kinematics on a coarser grid (a tooth wheel's: a sample per tooth pitch) have their samples
+    among the ``n`` samples of a cycle on the pressure's grid of step ``step_deg`` that starts at
+    ``theta0_deg`` (deg): a slice ``i0::f``, ``f`` pressure steps to a pitch. A cycle of a
+    :class:`CycleSet` is on one grid, so the pressure is taken there (what ``process --step PITCH``
+    would resample it on).
+
+    Raises
+    ------
+    NoKinematicsError
+        The pitch is not a whole number of pressure steps that divides the cycle, or the kinematics'
+        samples lie between the pressure's (the message says which ``--step`` to process with).
+    """
+    pitch = max(float(b.step_deg) for b in kin)
+    f = int(round(pitch / step_deg))
+    first = [((b.first_index * b.step_deg + b.frame_offset_deg) / step_deg) for b in kin]
+    aligned = (abs(pitch / step_deg - f) <= 1e-9 * f and n % f == 0
+               and all(abs(float(b.step_deg) - pitch) <= 1e-9 * pitch for b in kin)
+               and all(abs(g - round(g)) <= 1e-6 for g in first)
+               and len({int(round(g)) % f for g in first}) == 1)
+    if not aligned:
+        raise NoKinematicsError(
+            f"its crank speed and acceleration are on a {pitch:g} deg grid (a tooth wheel's pitch), its pressure "
+            f"on {step_deg:g} deg, and the one is not every n-th sample of the other: its cycles (what train, "
+            f"predict, evaluate and plot read) need both on one grid; process the recording again with "
+            f"`crankpress process --step {pitch:g}`")
+    return slice((int(round(first[0])) - int(round(theta0_deg / step_deg))) % f, None, f)
+
+
 def _indicated(recorded: Iterable[int] | None, metric_rows: dict, n_cyl: int) -> tuple:
     """Engine cylinders of the pressure columns: the provenance's ``indicated_cylinders``,
     else the cylinders of the metrics when they are as many as the columns, else 1..n."""
@@ -293,8 +334,7 @@ def crank_calibrated(metadata: dict) -> bool | None:
 
 
 class NoKinematicsError(ValueError):
-    """The processed recording has pressure but no crank kinematics (an angle-domain export), or
-    none on the pressure's grid (a tooth wheel's, on its pitch, beside a finer pressure grid)."""
+    """The processed recording has pressure but no crank kinematics (an angle-domain export)."""
 
 
 class NoCyclesError(ValueError):

@@ -362,6 +362,8 @@ def default_text(bundle: Bundle) -> str:
 def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> None:
     """How a :class:`~crankpress.model.workflow.Training`'s recordings were split."""
     from ..model.workflow import CHOSEN_NOTE
+    from ..process.dataset import pitch_note
+    from ..wording import fit
 
     if len(files) == 1:
         print(f"{files[0]} ({test_point_text(t.cycles)}); inputs {', '.join(inputs)}")
@@ -378,6 +380,9 @@ def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> No
             print(name.ljust(w) + "".join(f"  {v:>{len(h)}}" for v, h in zip(counts, heads, strict=True)))
     if any(part.departs(len(c)) for c, part in zip(t.sets, t.parts, strict=True)):
         print(f"  {CHOSEN_NOTE}")
+    notes = dict.fromkeys(note for note in map(pitch_note, t.sets) if note is not None)
+    for note in notes:
+        print(fit(f"note: {note}"))
     if len(files) > 1:
         print(f"{len(files)} operating points: training on {len(t.split.train)} cycles in interleaved blocks, "
               f"validating on {len(t.split.val)};\n  inputs {', '.join(inputs)}; velocity scaled by the mean speed")

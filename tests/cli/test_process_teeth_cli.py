@@ -75,28 +75,33 @@ def test_calibrate_learns_tooth_angles_from_a_tooth_coast_down(tmp_path):
 
 
 def test_a_tooth_wheel_recording_trains_on_its_pitch_grid(tmp_path, capsys):
-    """A 60-2 wheel beside the pressure ADC. Processed at the default 1 deg step its kinematics lie
-    on the 6 deg pitch: train refuses it, saying so and which --step to give (it read "no complete
-    cycles ... excluded revolution" before). Processed with --step 6 it trains and scores: the Pmax
-    rule on the 6 deg grid of the evaluation (it divided by zero before)."""
+    """A 60-2 wheel beside the pressure ADC. Processed at the default 1 deg step its kinematics lie on
+    the 6 deg pitch: its cycles are taken on that grid (the pressure every 6th sample; train refused the
+    file before, naming --step 6), the same kinematics as processing with --step 6 and the pressure within
+    0.05 bar of its 6 deg resampling; train says so, and trains and scores (the Pmax rule on the 6 deg
+    grid). A pressure step the pitch is no multiple of (4 deg) is refused, naming --step 6."""
     from crankpress.process.dataset import NoKinematicsError, load_cycles
 
     raw = tmp_path / "teeth.mcap"
     assert main(["record", "-q", "--source", "sim-teeth", "--crank-wheel", "60-2", "--cycles", "16",
                  "-o", str(raw)]) == 0
-    assert main(["process", "-q", str(raw), "-o", str(tmp_path / "p1.mcap")]) == 0
-    assert main(["process", "-q", str(raw), "--step", "6", "-o", str(tmp_path / "p6.mcap")]) == 0
+    for step in (1, 4, 6):
+        assert main(["process", "-q", str(raw), "--step", str(step), "-o", str(tmp_path / f"p{step}.mcap")]) == 0
     capsys.readouterr()
+    one, six = load_cycles(tmp_path / "p1.mcap"), load_cycles(tmp_path / "p6.mcap")
+    assert one.merged_bar.shape[1] == six.merged_bar.shape[1] == 120 and one.step_deg == 6.0
+    assert np.array_equal(one.cycles, six.cycles) and np.array_equal(one.theta_deg, six.theta_deg)
+    assert np.array_equal(one.omega_rad_s, six.omega_rad_s) and np.array_equal(one.alpha_rad_s2, six.alpha_rad_s2)
+    assert 0.0 < np.abs(one.merged_bar - six.merged_bar).max() < 0.05
     try:
-        load_cycles(tmp_path / "p1.mcap")
+        load_cycles(tmp_path / "p4.mcap")
         raise AssertionError("loaded")
     except NoKinematicsError as exc:
-        assert "on a 6 deg grid (a tooth wheel's pitch), its pressure on 1 deg" in str(exc)
-        assert "`crankpress process --step 6`" in str(exc) and "expected a processed recording" not in str(exc)
-    assert main(["train", "-q", str(tmp_path / "p1.mcap"), "--epochs", "2", "-o", str(tmp_path / "m1")]) != 0
-    assert "--step 6" in capsys.readouterr().err
-    assert load_cycles(tmp_path / "p6.mcap").merged_bar.shape[1] == 120
-    assert main(["train", "-q", str(tmp_path / "p6.mcap"), "--epochs", "2", "-o", str(tmp_path / "m6")]) == 0
-    out = capsys.readouterr().out
-    row = next(line for line in out.splitlines() if line.lstrip(" *").startswith("lagged inverse"))
-    assert float(row.split()[3]) < 2.0  # mean |Pmax error| on the unseen cycles, %, from 6 deg kinematics
+        assert "on a 6 deg grid (a tooth wheel's pitch), its pressure on 4 deg" in str(exc)
+        assert "`crankpress process --step 6`" in str(exc)
+    for name in ("p1", "p6"):
+        assert main(["train", "-q", str(tmp_path / f"{name}.mcap"), "--epochs", "2", "-o", str(tmp_path / name)]) == 0
+        out = capsys.readouterr().out
+        row = next(line for line in out.splitlines() if line.lstrip(" *").startswith("lagged inverse"))
+        assert float(row.split()[3]) < 2.0  # mean |Pmax error| on the unseen cycles, %, from 6 deg kinematics
+        assert ("tooth wheel's 6 deg pitch" in " ".join(out.split())) == (name == "p1")
