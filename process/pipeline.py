@@ -519,7 +519,12 @@ def _cycle_outputs(state: PipelineState, cyc_out: CyclesOut, out: list) -> Pipel
     sat, channel = state.saturation, dict(zip(cfg.cycles_config().indicated, cfg.pressure_config().cylinder_channels))
     saturation = window_saturation(sat, [channel[cc.cylinder] for cc in ccs], np.array([cc.t_start_s for cc in ccs]),
                                    np.array([cc.t_end_s for cc in ccs]), fs).tolist()
-    for cc, m, fl, cls, kn, clipped, dep in zip(ccs, figures, flags, classes, knock, saturation, departures.tolist()):
+    rows = list(zip(ccs, figures, flags, classes, knock, saturation, departures.tolist()))
+    # in firing order: a cylinder-cycle is complete when its window ends, its firing TDC + 360 deg, so the
+    # stream comes out in time order however the raw data were cut into blocks (a cycles step holds each
+    # cylinder's cycles together)
+    rows.sort(key=lambda row: (row[0].firing_tdc_deg, row[0].cylinder))
+    for cc, m, fl, cls, kn, clipped, dep in rows:
         out.append(B.CycleMetrics(cycle=cc.cycle, cylinder=cc.cylinder, firing_tdc_deg=cc.firing_tdc_deg,
                                   pmax_bar=m[0], theta_pmax_deg=m[1], imep_net_bar=m[2], imep_gross_bar=m[3],
                                   pmep_bar=m[4], mfb10_deg=m[5], mfb50_deg=m[6], mfb90_deg=m[7],
