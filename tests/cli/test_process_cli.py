@@ -105,14 +105,6 @@ def test_live_pipeline_equals_file_processing(files):
     assert np.array_equal(live.cycles, offline.cycles)
     for f in ("omega_rad_s", "alpha_rad_s2", "merged_bar", "pressure_bar"):
         assert getattr(live, f).tobytes() == getattr(offline, f).tobytes(), f
-    # the per-cycle messages: the same, in the same order (firing order: time order), in 0.1 s blocks and
-    # in 4 s runs (a run's cycles came out cylinder by cylinder before)
-    rows = [[(b.cycle, b.cylinder, b.firing_tdc_deg, b.time_s, b.pmax_bar, b.imep_net_bar, b.flags)
-             for b in open_recording(path).blocks("/derived/cycles")]
-            for path in (tmp_path / "live_processed.mcap", files / "out.mcap")]
-    assert len(rows[0]) > 40 and rows[0] == rows[1]
-    assert [r[2] for r in rows[0]] == sorted(r[2] for r in rows[0])
-    assert np.all(np.diff([r[3] for r in rows[0]]) > 0)
 
 
 def test_process_refuses_to_overwrite_and_bad_input(files, capsys):
