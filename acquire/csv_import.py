@@ -303,7 +303,8 @@ class CsvSource(MappedFileSource):
         if not (m.counters or m.sampled):
             return []
         out = build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), self._read_whole,
-                           block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes)
+                           block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes,
+                           rates_exact=False)
         self._whole = None  # the blocks hold what is needed now
         return out
 

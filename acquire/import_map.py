@@ -57,6 +57,8 @@ from ..documents import loads_toml
 from ..engine_description import EngineDescription, EngineFileError, EngineSource
 from ..number_format import number
 from ..plausibility import (
+    EXACT_RATE_TOLERANCE,
+    RATE_TOLERANCE,
     PlausibilityError,
     PressureSpan,
     median_speed_rpm,
@@ -490,7 +492,7 @@ def _prop(table, props, key, default):
 
 
 def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file",
-                 notes: list | None = None) -> list:
+                 notes: list | None = None, rates_exact: bool = True) -> list:
     """Raw blocks of every mapped channel, sorted by time (with a ``glitch`` Marker for each
     glitch dropped from a sampled signal).
 
@@ -504,6 +506,11 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         Data per block, s.
     notes : list, optional
         Gets a line per sampled signal: the glitches dropped.
+    rates_exact : bool
+        ``read``'s rates are stored as numbers (TDMS ``wf_increment``, an MDF master), so a stated
+        ``sample_rate_hz`` must equal them within
+        :data:`~crankpress.plausibility.EXACT_RATE_TOLERANCE`; False: measured from a printed
+        time column (:data:`~crankpress.plausibility.RATE_TOLERANCE`).
     """
     from .sampled_edges import counter_block, find_gaps, merge_split_teeth, tooth_block
 
@@ -531,7 +538,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         if m.analog.get("sample_rate_hz"):
             for (role, _t), own in zip(m.analog_channels.items(), fs_found):
                 check_rate(float(m.analog["sample_rate_hz"]), own, f"{origin}: analog.sample_rate_hz",
-                           f"the file's own rate of analog.channels.{role}")
+                           f"the file's own rate of analog.channels.{role}", exact=rates_exact)
         if not fs:
             raise SourceError(f"{origin}: analog: no sample_rate_hz in the mapping and no "
                               "wf_increment property on the channels")
@@ -549,7 +556,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
             raise SourceError(f"{origin}: sampled.{name}: dtype {v.dtype} is not numeric")
         if t.get("sample_rate_hz"):
             check_rate(float(t["sample_rate_hz"]), fs, f"{origin}: sampled.{name}.sample_rate_hz",
-                       "the file's own rate of that channel")
+                       "the file's own rate of that channel", exact=rates_exact)
         fs = float(t.get("sample_rate_hz") or fs or 0.0)
         if not (fs > 0 and math.isfinite(fs)):
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
@@ -887,11 +894,14 @@ def check_speed(edges_s: np.ndarray, edges_per_rev: int, where: str) -> None:
         raise SourceError(f"{where}: {why}")
 
 
-def check_rate(stated_hz: float, own_hz: float | None, stated: str, own: str) -> None:
+def check_rate(stated_hz: float, own_hz: float | None, stated: str, own: str, *, exact: bool = False) -> None:
     """Refuse a stated sample rate that disagrees with the file's own (``own_hz``: a time column,
     a ``wf_increment``; None: the file says none) by more than
-    :data:`~crankpress.plausibility.RATE_TOLERANCE`; :class:`SourceError` naming both."""
-    why = rate_problem(stated_hz, float(own_hz), stated, own) if own_hz else None
+    :data:`~crankpress.plausibility.RATE_TOLERANCE`, or
+    :data:`~crankpress.plausibility.EXACT_RATE_TOLERANCE` when ``exact`` (a rate the file stores
+    as a number, not a printed time column); :class:`SourceError` naming both."""
+    tol = EXACT_RATE_TOLERANCE if exact else RATE_TOLERANCE
+    why = rate_problem(stated_hz, float(own_hz), stated, own, tol) if own_hz else None
     if why is not None:
         raise SourceError(why)
 

@@ -25,7 +25,7 @@ if TYPE_CHECKING:  # numpy is imported where it is used: every --help reads this
 
 __all__ = ["PlausibilityError", "PRESSURE_UNITS", "VOLT_UNITS", "pressure_unit_bar", "PRESSURE_LIMIT_BAR",
            "PressureSpan", "SPEED_RANGE_RPM", "speed_problem", "median_speed_rpm", "RATE_TOLERANCE",
-           "rate_problem", "GEOMETRY_RANGES", "geometry_problem", "engine_contradictions"]
+           "EXACT_RATE_TOLERANCE", "rate_problem", "GEOMETRY_RANGES", "geometry_problem", "engine_contradictions"]
 
 
 class PlausibilityError(ValueError):
@@ -159,15 +159,28 @@ def speed_problem(speed_rpm: float | None) -> str | None:
 #: DAQ cards agree to well below 0.1 %; 2 % leaves room for a time column printed coarsely
 #: while a rate wrong by a factor (2x, 1000x) is far outside.
 RATE_TOLERANCE = 0.02
+#: The same for a rate the file stores as a number (a TDMS ``wf_increment``, an MDF time master,
+#: read to 12 digits): nothing is printed coarsely, so a stated rate that differs is another
+#: rate, and the stated one wins. Beside counters on their own timebase the pressure then drifts
+#: against the crank by the difference times the file's length (50.85 kHz stated for a 50 kHz
+#: ``wf_increment``, 1.7 %, as 48 kHz for the 48828.125 Hz of a DSA card: the angle of Pmax 76 deg
+#: off on average over a 1.4 s file at 1400 rpm, net IMEP -4.7 bar for 3.3). 1e-6 passes a rate
+#: typed to 6 digits and a float32 master (1e-7 over a second) and drifts 1 us in a second.
+EXACT_RATE_TOLERANCE = 1e-6
 
 
-def rate_problem(stated_hz: float, own_hz: float, stated: str, own: str) -> str | None:
-    """Why a stated sample rate disagrees with the file's own (naming both), else None."""
+def rate_problem(stated_hz: float, own_hz: float, stated: str, own: str,
+                 tolerance: float = RATE_TOLERANCE) -> str | None:
+    """Why a stated sample rate disagrees with the file's own (naming both) by more than
+    ``tolerance`` (relative), else None."""
     if not (math.isfinite(own_hz) and own_hz > 0):
         return None
-    if abs(stated_hz - own_hz) > RATE_TOLERANCE * own_hz:
+    if abs(stated_hz - own_hz) > tolerance * own_hz:
+        pct = 100 * (stated_hz / own_hz - 1)
         return (f"{stated} = {stated_hz:.9g} Hz disagrees with {own} ({own_hz:.9g} Hz) by "
-                f"{100 * (stated_hz / own_hz - 1):+.1f} %; remove it or correct it")
+                f"{pct:+.1f} %; remove it or correct it" if abs(pct) >= 0.1 else
+                f"{stated} = {stated_hz:.9g} Hz disagrees with {own} ({own_hz:.9g} Hz) by {pct:+.2g} %, more than "
+                f"the {tolerance:g} of a rate the file stores; remove it or correct it")
     return None
 
 

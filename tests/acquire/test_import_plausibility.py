@@ -125,6 +125,21 @@ def test_tdms_rate_that_disagrees_with_wf_increment_is_refused(bed, capsys):
     assert "(20000 Hz)" in err
 
 
+def test_tdms_rate_a_little_off_wf_increment_is_refused(bed, capsys):
+    """1.7 % off (48 kHz stated for a DSA card's 48828.125 Hz): within the 2 % a printed time column
+    needs, but wf_increment is exact, and the stated rate, which wins, moves the pressure against
+    the counters (the angle of Pmax 76 deg off after 1.4 s at 1400 rpm). A rate typed to 7 digits
+    passes."""
+    rc, err, out = _import(bed, "[analog]\nsample_rate_hz = 20340.0\n" + MAP, capsys, data="run.tdms")
+    assert rc == 2 and not out.exists()
+    assert "analog.sample_rate_hz = 20340 Hz disagrees with the file's own rate" in err and "(20000 Hz)" in err, err
+    assert "+1.7 %" in err and "remove it or correct it" in err, err
+    rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 20000.05\n" + MAP, capsys, data="run.tdms")  # 2.5e-6
+    assert rc == 2 and "by +0.00025 %, more than the 1e-06 of a rate the file stores" in err, err
+    rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 20000.01\n" + MAP, capsys, data="run.tdms")  # 5e-7
+    assert rc == 0, err
+
+
 def test_tdms_good_file_imports(bed, capsys):
     rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 20000.0\n" + MAP, capsys, data="run.tdms")
     assert rc == 0, err
