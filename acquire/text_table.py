@@ -289,6 +289,17 @@ class TextTable:
         return SourceError(f"{self.path}: line {line_no} has {n} fields, but {declared} declares {n_fields} "
                            f"({', '.join(repr(c) for c in self.columns)}){hint}")
 
+    def _bad_cell_advice(self, line_no: int, fields: list) -> str:
+        """What to do about a cell that is not a number on line ``line_no`` (1-based): a first data
+        line with no number in any field is a units row under the header (``s``, ``V``, ``[bar]``),
+        to be skipped; else the cell is to be corrected."""
+        if line_no == self.header_lines + 1 and not any(NUMBER.fullmatch(f.strip().replace(self.decimal, "."))
+                                                         for f in fields):
+            names = ", ".join(f'"{c}"' for c in self.columns)
+            return (f"no field of line {line_no} is a number: a units row under the header? Skip it: [csv] "
+                    f"skip_rows = {line_no} with columns = [{names}]")
+        return "correct it, or see docs/importing.md for the number format"
+
     def _cut_error(self, line_no: int, what: str) -> SourceError:
         """The file ends inside line ``line_no``, its last, which has no line end and is incomplete
         (``what``): a copy or an export that stopped, not a line to correct."""
@@ -332,7 +343,6 @@ class TextTable:
                     if last_cut and c == n_fields - 1:
                         raise self._cut_error(first + k, f"its last field, {fields[c]!r}, is not a number") from None
                     raise SourceError(f"{self.path}: line {first + k}, column {self.columns[c]!r}: {fields[c]!r} "
-                                      "is not a number; correct it, or see docs/importing.md for the number "
-                                      "format") from None
+                                      f"is not a number; {self._bad_cell_advice(first + k, fields)}") from None
             rows.append(row)
         return np.array(rows, dtype=np.float64).reshape(len(rows), len(cols))

@@ -227,6 +227,26 @@ def test_bad_files_are_refused_naming_file_line_and_column(tmp_path):
                  str(tmp_path / "o.mcap"), "-q"]) == 2
 
 
+def test_a_units_row_under_the_header_is_named_with_the_mapping_that_skips_it(tmp_path):
+    """DIAdem, catman, LabVIEW's spreadsheet export: a row of units under the header. The error
+    gives the skip_rows and columns that read the file, and they do."""
+    rows = "".join(f"{i * 1e-4:.4f};{np.sin(i):.5f}\n".replace(".", ",") for i in range(40))
+    p = tmp_path / "units.csv"
+    p.write_text("Time;Pressure\n[s];\n" + rows)
+    m = tmp_path / "m.toml"
+    m.write_text('[csv]\ntime_column = "Time"\ndecimal = ","\n[analog.channels.p_cyl1]\ncolumn = "Pressure"\n')
+    with pytest.raises(SourceError, match=r"units\.csv: line 2, column 'Time': '\[s\]' is not a number; no field of "
+                                          r"line 2 is a number: a units row under the header\? Skip it: \[csv\] "
+                                          r'skip_rows = 2 with columns = \["Time", "Pressure"\]$'):
+        CsvSource(p, m)
+    m.write_text(m.read_text().replace("[csv]\n", '[csv]\nskip_rows = 2\ncolumns = ["Time", "Pressure"]\n'))
+    got = np.concatenate([b.codes[:, 0] for b in CsvSource(p, m).blocks()])
+    assert np.array_equal(got, np.round(np.sin(np.arange(40)), 5))
+    p.write_text("Time;Pressure\n0,0;high\n" + rows)  # a first row with a number: a cell to correct
+    with pytest.raises(SourceError, match=r"line 2, column 'Pressure': 'high' is not a number; correct it"):
+        TextTable(p, delimiter=";", decimal=",").read(["Time", "Pressure"])
+
+
 @pytest.mark.parametrize("cell", ["1_000", "0x10", "\u0661", "1.0.0", "1e", "--1"])
 @pytest.mark.parametrize("chunk_bytes", [7, 1 << 19])
 def test_a_number_outside_the_documented_format_is_refused(tmp_path, cell, chunk_bytes):
