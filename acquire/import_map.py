@@ -62,6 +62,7 @@ from ..plausibility import (
     PlausibilityError,
     PressureSpan,
     median_speed_rpm,
+    named_unit_problem,
     pressure_unit_bar,
     rate_problem,
     speed_problem,
@@ -833,6 +834,9 @@ def analog_column(role: str, table: dict, props: dict, values: np.ndarray, origi
         chan = AnalogChannel(role, unit, sc["volts_per_code"], sc["volts_offset"], sc["unit_per_volt"],
                              sc["unit_offset"], str(_prop(table, props, "sensor", "")))
         return chan, v
+    why = None if unit else named_unit_problem(str(table.get("column", table.get("channel", ""))), table, where)
+    if why is not None:
+        raise SourceError(why)
     try:  # a pressure: recorded in bar, the unit's factor folded into the volts -> unit scaling
         bar = pressure_unit_bar(unit, where, from_properties="unit" not in table)
     except PlausibilityError as exc:

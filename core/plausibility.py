@@ -14,6 +14,7 @@ unit or gain gives (a factor of 10 or more, or the wrong sign).
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -25,7 +26,8 @@ if TYPE_CHECKING:  # numpy is imported where it is used: every --help reads this
 
 __all__ = ["PlausibilityError", "PRESSURE_UNITS", "VOLT_UNITS", "pressure_unit_bar", "PRESSURE_LIMIT_BAR",
            "PressureSpan", "SPEED_RANGE_RPM", "speed_problem", "median_speed_rpm", "RATE_TOLERANCE",
-           "EXACT_RATE_TOLERANCE", "rate_problem", "GEOMETRY_RANGES", "geometry_problem", "engine_contradictions"]
+           "EXACT_RATE_TOLERANCE", "rate_problem", "named_unit_problem", "GEOMETRY_RANGES", "geometry_problem",
+           "engine_contradictions"]
 
 
 class PlausibilityError(ValueError):
@@ -59,6 +61,23 @@ def pressure_unit_bar(unit: str, where: str, *, from_properties: bool = False) -
                                 f"{', '.join(PRESSURE_UNITS)})")
     raise PlausibilityError(f"{where}: unit = {unit!r} is not a pressure unit; use one of {', '.join(PRESSURE_UNITS)} "
                             "(the samples after unit_per_volt / unit_offset are in this unit)")
+
+
+def named_unit_problem(name: str, table: dict, where: str) -> str | None:
+    """Why a pressure column or channel whose ``name`` ends in a pressure unit other than bar
+    (``P1 [psi]``, ``Cylinder 1 (kPa)``) cannot be read with a mapping ``table`` that states no
+    ``unit`` and no scaling (``unit_per_volt``, ``unit_offset``): its values would be taken as bar,
+    the psi of a 23 bar peak as 340 bar, within every range check. None when the name states no
+    such unit or the mapping says how to read the values."""
+    if any(k in table for k in ("unit", "unit_per_volt", "unit_offset")):
+        return None
+    m = re.search(r"[\[(]\s*([A-Za-z]+)\s*[\])]\s*$", name)
+    folded = {k.lower(): k for k in PRESSURE_UNITS}
+    unit = folded.get(m.group(1).lower()) if m else None
+    if unit is None or PRESSURE_UNITS[unit] == 1.0:
+        return None
+    return (f"{where}: {name!r} names {unit}, but the mapping gives no unit, so its values would be read as bar; "
+            f"state unit = \"{unit}\" (or unit = \"bar\" if they are bar)")
 
 
 #: Largest recorded pressure level and span of a pressure channel, bar. Peak pressures of

@@ -247,3 +247,28 @@ def test_an_angle_export_offset_is_in_the_channels_unit(tmp_path):
                                                  'column = "P1 [bar]"\nunit = "kPa"\nunit_offset = 100.0\n')
     ch = next(iter(AngleSource(tmp_path / "export.csv", _write(tmp_path, "a.toml", mapping)).blocks())).channels[0]
     assert (ch.unit, ch.unit_per_volt, ch.unit_offset) == ("bar", pytest.approx(0.01), pytest.approx(1.0))
+
+
+def test_a_column_named_in_psi_without_a_unit_is_refused(tmp_path, capsys):
+    """An angle export's 'P1 [psi]' columns mapped without unit: read as bar, a 23 bar peak
+    became 340 bar (within every range check). Refused, naming the unit to state; with it, the
+    recording holds the bar values."""
+    angle_csv(tmp_path / "bar.csv")
+    text = (tmp_path / "bar.csv").read_text().splitlines()
+    psi = ["cycle,Crank angle [deg],P1 [psi],P2 [psi],P3 [psi]"]
+    for line in text[1:]:
+        c, a, *p = line.split(",")
+        psi.append(",".join([c, a, *(f"{float(x) * 14.5037738:.5f}" for x in p)]))
+    (tmp_path / "psi.csv").write_text("\n".join(psi) + "\n")
+    mapping = doc_files()["angle.toml"].replace(" [bar]", " [psi]")
+    rc, err, out = _import(tmp_path, mapping, capsys, data="psi.csv")
+    assert rc == 2 and not out.exists()
+    assert ("angle.channels.p_cyl1.column: 'P1 [psi]' names psi, but the mapping gives no unit, so its values would "
+            'be read as bar; state unit = "psi"') in err, err
+    rc, err, out = _import(tmp_path, mapping.replace('[psi]"\n', '[psi]"\nunit = "psi"\n'), capsys, data="psi.csv")
+    assert rc == 0, err
+    ch = next(b for b in open_recording(out).blocks("/raw/adc")).channels[0]
+    assert ch.unit == "bar" and ch.unit_per_volt == pytest.approx(1 / 14.5037738, rel=1e-6)
+    # a column in V scaled by the mapping, or one without a unit in its name, is read as before
+    rc, err, _ = _import(tmp_path, doc_files()["angle.toml"], capsys, data="bar.csv")
+    assert rc == 0, err
