@@ -43,7 +43,7 @@ import numpy as np
 from ..conventions import CYCLE_DEG
 from ..documents import loads_toml
 from ..engine_description import EngineDescription
-from ..plausibility import PRESSURE_UNITS, SPEED_RANGE_RPM, PressureSpan, speed_problem
+from ..plausibility import PRESSURE_UNITS, SPEED_RANGE_RPM, PressureSpan, named_unit_problem, speed_problem
 from ..recording.blocks import AnalogBlock, AnalogChannel
 from ..recording.info import MANIFOLD_CHANNEL, AngleAxis, RecordingKind
 from .import_map import ENGINE_SECTIONS, add_pressure_samples, check_keys, check_pressure_samples, mapping_engine
@@ -158,6 +158,8 @@ def load_angle_map(path: str | Path) -> AngleMap:
         u = t.get("unit", "bar")
         if u not in PRESSURE_UNITS:
             raise SourceError(f"mapping: angle.channels.{role}.unit = {u!r}; use one of {', '.join(PRESSURE_UNITS)}")
+        if "column" in t and (why := named_unit_problem(str(t["column"]), t, f"angle.channels.{role}.column")):
+            raise SourceError(why)
         for k in ("unit_per_volt", "unit_offset"):
             if k in t:
                 _num(f"angle.channels.{role}.{k}", t[k], positive=k == "unit_per_volt")
