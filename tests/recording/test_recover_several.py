@@ -244,11 +244,12 @@ def test_cut_recording_alone_is_not_flagged(runs, tmp_path, capsys):
 @pytest.mark.slow
 def test_good_recordings_give_no_finding(runs, tmp_path):
     """Finished recordings of other kinds come out equal and unflagged: a processed one (its
-    cycle metrics are not in log-time order), a tooth-wheel one, a coast-down, a motored run."""
+    messages are not in log-time order across topics: a run's pressure traces before its cycles'
+    figures, markers at time 0), a tooth-wheel one, a coast-down, a motored run."""
     processed, teeth = tmp_path / "processed.mcap", tmp_path / "teeth.mcap"
     assert main(["process", str(runs["fired"]), "-o", str(processed)]) == 0
     assert main(["record", "--source", "sim-teeth", "--cycles", "10", "-o", str(teeth)]) == 0
-    times = [m[2] for m in messages(processed) if m[0] == "/derived/cycles"]
+    times = [m[2] for m in messages(processed)]
     assert times != sorted(times)  # the case a log-time rule would take for a second recording
     for path in (processed, teeth, runs["coast"], runs["motored"]):
         out = tmp_path / f"{path.stem}_fixed.mcap"
