@@ -134,6 +134,7 @@ class CsvSource(MappedFileSource):
         self._fs = None
         self._quantum_s = 0.0  # the time column's printed precision, when it decides the rate (else 0)
         self._quantum_rows = 1  # the rows the rate was fitted over, then
+        self._float_s = 0.0  # what float64 resolves of the time column's values (s), when the rate is taken from it
         self.time_notes: list[str] = []  # how the rate was taken from the time column, said at import
         sampled_roles = self.map.analog_channels or self.map.sampled
         if sampled_roles:
@@ -213,9 +214,26 @@ class CsvSource(MappedFileSource):
         # precision finer than the step moves one that far: a gap, or a value such as 1e308 that would
         # set the precision alone); that step is named by the uniform check of the blocks
         wild = np.flatnonzero(np.abs(dt - step) > step)
-        q = time_quantum(printed[:int(wild[0]) + 1] if wild.size else printed) * self.time_scale
+        head = printed[:int(wild[0]) + 1] if wild.size else printed
+        # what float64 resolves of the values read (a Unix-epoch time, 1.7e9 s: 2.4e-7 s) rounds them too
+        q_float = float(np.spacing(np.max(np.abs(head)))) * self.time_scale if head.size else 0.0
+        q = time_quantum(head) * self.time_scale + q_float
+        self._float_s = q_float
         # the column's printed precision decides only where it alone makes the steps depart
         quantised = bool(off.size) and q > _UNIFORM_TOL * step and abs(dt[off[0]] - step) <= _quantum_tol(q, step)
+        mean_step = float(head[-1] - head[0]) / (head.size - 1) * self.time_scale
+        if quantised and 2 * q >= mean_step:
+            # rounding to q moves a step by up to q: a repeated row (a step of 0) or a lost one (2 steps)
+            # is then within q of the usual step too, so the printed precision cannot tell them apart
+            j = int(off[0])
+            raise SourceError(f"{self.path}: line {self.table.header_lines + 2 + j}: time column "
+                              f"{self.time_column!r} steps by {dt[j]:.9g} s{_step_kind(dt[j])}, its usual step is "
+                              f"{step:.9g} s (a mean step of {mean_step:.9g} s), and the column is printed to {q:.9g} s"
+                              f"{_float_note(q_float, step)}, "
+                              "no finer than half that step: a row repeated or lost there cannot be told from "
+                              "rounding. Correct the file there if a row is repeated or missing; if the samples "
+                              "are uniform and only their printed times are not, state the rate: "
+                              "[csv] sample_rate_hz = ...")
         if quantised:
             off = np.flatnonzero(np.abs(dt - step) > _quantum_tol(q, step))
         k = int(off[0]) if off.size else dt.size  # the uniform stretch before any departure (reported later)
@@ -228,15 +246,16 @@ class CsvSource(MappedFileSource):
         i = np.arange(k + 1, dtype=np.float64) - k / 2
         fs = float(i @ i) / float(i @ (t[:k + 1] - t[:k + 1].mean()))  # 1 / least-squares step
         if q * fs >= 1:
-            raise SourceError(f"{self.path}: time column {self.time_column!r} is printed to {q:.9g} s, no finer than "
-                              f"its step of about {1 / fs:.9g} s: too coarse to give the sample rate; state the rate: "
-                              "[csv] sample_rate_hz = ...")
+            raise SourceError(f"{self.path}: time column {self.time_column!r} is printed to {q:.9g} s"
+                              f"{_float_note(q_float, 1 / fs)}, no finer than its step of about {1 / fs:.9g} s: too "
+                              "coarse to give the sample rate; state the rate: [csv] sample_rate_hz = ...")
         self._quantum_s, self._quantum_rows = q, k
         unit = self.map.csv.get("time_unit", "s")
         steps = np.unique(np.round(np.diff(printed[:k + 1]) / (q / self.time_scale)))
         shown = " and ".join(f"{v * q / self.time_scale:.9g}" for v in steps[:3]) + (" ..." if steps.size > 3 else "")
         self.time_notes.append(f"csv.time_column {self.time_column!r} is printed to {q / self.time_scale:.9g} "
-                               f"{unit} (steps of {shown} {unit}): {fs:.9g} Hz from the least-squares step of its "
+                               f"{unit}{_float_note(q_float, 1 / fs)} (steps of {shown} {unit}): {fs:.9g} Hz "
+                               "from the least-squares step of its "
                                f"first {k + 1} rows, every row checked against it within that precision "
                                "([csv] sample_rate_hz = ... states a rate instead)")
         return fs
@@ -364,6 +383,21 @@ def time_quantum(t: np.ndarray) -> float:
     return max(digits, q) if np.all(np.abs(n - np.rint(n)) * q <= noise) else digits
 
 
+def _step_kind(step: float) -> str:
+    """What a step that does not increase means, for an error naming it (empty for an increasing one)."""
+    if step == 0:
+        return " (the time stamp of the line before repeated: a row written twice?)"
+    return " (back in time: rows out of order, or a restart?)" if step < 0 else ""
+
+
+def _float_note(q_float: float, step: float) -> str:
+    """Why a time column is coarse when float64 itself cannot resolve its values finely."""
+    if q_float <= _UNIFORM_TOL * step:
+        return ""
+    return (f" (float64 resolves only {q_float:.3g} s at its values: an absolute time such as a Unix time? "
+            "a column of times since the first row reads exactly)")
+
+
 def _quantum_tol(q: float, step: float) -> float:
     """How far a step of a column printed to ``q`` may stray from the true step (float64 slack included)."""
     return q * (1 + 1e-9) + 1e-9 * step
@@ -393,8 +427,10 @@ class _UniformTime:
             line = first_line + k + 1
             step = float(np.diff(t)[bad[0]])
             within = f"within its printed precision {self.q:.9g} s" if self.q else "within 1 %"
+            within += _float_note(self.src._float_s, self.dt)
             raise SourceError(f"{self.src.path}: line {line}: time column {self.src.time_column!r} steps by "
-                              f"{step:.9g} s, not {self.dt:.9g} s (1 / {1 / self.dt:.9g} Hz, from its first rows) "
+                              f"{step:.9g} s{_step_kind(step)}, not {self.dt:.9g} s (1 / {1 / self.dt:.9g} Hz, "
+                              "from its first rows) "
                               f"{within}: the samples are not uniform (a gap, a restart?); {_STATE_RATE}")
         if self.q and t_s.size:
             i = self.rows + np.arange(t_s.size, dtype=np.float64)

@@ -185,3 +185,41 @@ def test_a_mappings_pegging_table_reaches_processing(bench72):
     assert np.isfinite(p["mapping"]).any()
     assert np.array_equal(p["mapping"], p["option"], equal_nan=True)
     assert not np.allclose(p["mapping"], p["default"], equal_nan=True)
+
+
+def test_a_repeated_or_lost_row_of_an_exact_column_is_named(tmp_path):
+    """100 kHz printed to 10 ns (``%.8f``): every time is a whole multiple of the 10 us step, so the
+    digits' precision is the step itself and cannot tell a repeated row (a step of 0) or a lost
+    one (a step of 2) from rounding. Both were taken for rounding: the repeated row was refused as
+    'too coarse to give the sample rate' naming no line, the lost one imported at 99997.5 Hz."""
+    times = _times(40_000, 100e3, 8)
+    dup = _pressure_file(tmp_path / "dup.csv", times[:30_000] + [times[29_999]] + times[30_000:])
+    with pytest.raises(SourceError, match=r"dup\.csv: line 30002: time column 'Time \[s\]' steps by 0 s \(the time "
+                                          r"stamp of the line before repeated: a row written twice\?\).*"
+                                          r"Correct the file there.*sample_rate_hz"):
+        CsvSource(dup, _map(tmp_path / "m.toml"))
+    lost = _pressure_file(tmp_path / "lost.csv", times[:30_000] + times[30_001:])
+    with pytest.raises(SourceError, match=r"lost\.csv: line 30002: time column 'Time \[s\]' steps by 2e-05 s.*"
+                                          r"sample_rate_hz"):
+        list(CsvSource(lost, _map(tmp_path / "m.toml")).blocks())
+    src = CsvSource(_pressure_file(tmp_path / "ok.csv", times), _map(tmp_path / "m.toml"))
+    assert sum(len(b) for b in src.blocks()) == 40_000 and src._fs == 100e3
+
+
+def test_a_unix_epoch_time_column(tmp_path):
+    """1700000000.000010 ...: float64 resolves 2.4e-7 s there, 2.4 % of a 10 us step, which the
+    1 % rule refused quoting 99864 Hz from its first rows. That resolution is a quantum of the
+    column: 100 kHz is read within 1e-9. Printed to 1 us at 72 kHz the digits are lost to float64
+    as well: refused, saying why and naming sample_rate_hz, which then reads the file."""
+    p = _pressure_file(tmp_path / "epoch.csv", [f"{1_700_000_000 + x:.6f}" for x in np.arange(40_000) / 100e3])
+    src = CsvSource(p, _map(tmp_path / "m.toml"))
+    assert sum(len(b) for b in src.blocks()) == 40_000
+    assert abs(src._fs / 100e3 - 1) < 1e-9, src._fs
+    assert "float64 resolves only 2.38e-07 s" in src.time_notes[0]
+    p72 = _pressure_file(tmp_path / "epoch72.csv", [f"{1_700_000_000 + x:.6f}" for x in np.arange(20_000) / FS])
+    with pytest.raises(SourceError, match=r"float64 resolves only 2\.38e-07 s at its values: an absolute time .*"
+                                          r"sample_rate_hz"):
+        list(CsvSource(p72, _map(tmp_path / "m.toml")).blocks())
+    m = tmp_path / "stated.toml"
+    m.write_text(_map(tmp_path / "m.toml").read_text().replace("[analog", f"sample_rate_hz = {FS}\n[analog"))
+    assert sum(len(b) for b in CsvSource(p72, m).blocks()) == 20_000
