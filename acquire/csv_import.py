@@ -43,6 +43,7 @@ import numpy as np
 from ..plausibility import PressureSpan
 from ..recording.blocks import AnalogBlock, Marker
 from .import_map import (
+    TIME_UNITS,
     UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
@@ -70,8 +71,6 @@ if TYPE_CHECKING:
 
 __all__ = ["CsvSource"]
 
-#: Time units of ``[csv] time_unit`` -> seconds.
-TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: Rows of the time column from which the sample rate is taken (a fixed count: the rate does
 #: not depend on how the file is cut into blocks).
 RATE_ROWS = 100_001

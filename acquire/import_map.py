@@ -86,7 +86,7 @@ __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_e
            "check_speed", "check_rate",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
-           "mapped_sensors_metadata", "UNIFORM_STEP_TOL"]
+           "mapped_sensors_metadata", "UNIFORM_STEP_TOL", "TIME_UNITS"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
@@ -112,6 +112,8 @@ _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
 #: Largest departure of a step of a file's time axis (a CSV time column, an MDF time master)
 #: from its usual step, as a fraction of it: within it the samples are uniform.
 UNIFORM_STEP_TOL = 0.01
+#: Units of a time axis (``[csv] time_unit``, the unit of an MDF time master) -> seconds.
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 
 
 @dataclass

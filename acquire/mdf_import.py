@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .import_map import (
+    TIME_UNITS,
     UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
@@ -394,6 +395,13 @@ class MdfSource(MappedFileSource):
         if sync != _SYNC_TIME:
             raise SourceError(f"{self.path}: channel {w} ({where}) lies on a {_SYNC_NAMES.get(sync, sync)} master "
                               f"{name!r}; map channels on a time master (s) or an angle master")
+        # a time master counts in s; DAQ software also writes ms, us or ns (the unit says so)
+        scale = TIME_UNITS.get(unit.strip() or "s")
+        if scale is None:
+            raise SourceError(f"{self.path}: channel {w} ({where}) lies on the time master {name!r} in "
+                              f"{unit!r}, not a time unit ({', '.join(TIME_UNITS)}); export the group on a time "
+                              "master in s")
+        t = t * scale
         fs = master_rate_hz(t[:n], f"{self.path}: channel {w} ({where}), master {name!r}")
         t0 = float(t[0])
         self._starts[where] = (t0, fs)

@@ -236,6 +236,29 @@ def test_non_uniform_master_names_the_channel_and_the_sample(tmp_path, original)
     assert master_rate_hz(np.arange(7) / 3e5, "x") == 3e5
 
 
+@pytest.mark.parametrize("unit, scale", [("ms", 1e3), ("us", 1e6), ("furlong", 1.0)])
+def test_a_time_master_in_ms_or_us_is_read_in_its_unit(tmp_path, original, unit, scale):
+    """A DAQ's ADC group on a time master in ms: it was read as seconds, 20 Hz for 20 kHz (the
+    pressure then spread over 1000 times the crank's time), imported without a word."""
+    mf4 = write_mf4(tmp_path / "ms.mf4", original, adc_time=lambda t: t * scale)
+    with MDF(str(mf4)) as f:
+        gi = next(g for g, grp in enumerate(f.groups) if grp.channel_group.acq_name == "ADC")
+        f.groups[gi].channels[f.masters_db[gi]].unit = unit
+        f.save(tmp_path / "unit.mf4", overwrite=True)
+    src = MdfSource(tmp_path / "unit.mf4", _mapping(tmp_path))
+    if unit == "furlong":
+        with pytest.raises(SourceError, match=r"unit\.mf4: channel 'Cylinder 1' .* lies on the time master 'time' "
+                                              r"in 'furlong', not a time unit \(s, ms, us, ns\)"):
+            list(src.blocks())
+        return
+    with src, MdfSource(write_mf4(tmp_path / "s.mf4", original), _mapping(tmp_path)) as ref:
+        got, want = list(src.blocks()), list(ref.blocks())
+    adc = [b for b in got if isinstance(b, AnalogBlock)]
+    assert adc[0].sample_rate_hz == original.blocks("/raw/adc")[0].sample_rate_hz == 20e3
+    for i, (a, b) in enumerate(zip(got, want, strict=True)):
+        same(a, b, f"block {i}")
+
+
 def test_truncated_foreign_and_empty_files_are_one_clear_line(tmp_path, original, capfd):
     mapping = _mapping(tmp_path)
     data = write_mf4(tmp_path / "whole.mf4", original).read_bytes()
