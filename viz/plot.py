@@ -156,20 +156,41 @@ def pv_figure(volume_cm3: np.ndarray, pressure_bar: np.ndarray, *, label: str, t
     return fig
 
 
+#: Legend label of the flagged cylinder-cycles (``flagged=`` of the per-cycle figures), drawn as crosses.
+FLAGGED_LABEL = "flagged (CycleFlag), left out of the statistics"
+
+
+def _split_flagged(values: np.ndarray, flagged: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``values`` with the ``flagged`` entries NaN (a line or the points of the good cycles), and the
+    flagged entries alone (NaN elsewhere)."""
+    if flagged is None:
+        return values, np.full(values.shape, np.nan)
+    flagged = np.asarray(flagged, dtype=bool)
+    return np.where(flagged, np.nan, values), np.where(flagged, values, np.nan)
+
+
 def cycles_figure(cycles: np.ndarray, figures: Mapping[str, np.ndarray], cylinders: Sequence[int], *, title: str,
-                  source: str = "", bands: Mapping[str, np.ndarray] | None = None, band_label: str = "") -> Figure:
+                  source: str = "", bands: Mapping[str, np.ndarray] | None = None, band_label: str = "",
+                  flagged: np.ndarray | None = None) -> Figure:
     """Per-cycle figures (:data:`CYCLE_FIGURES`: arrays (n_cycles, n_cylinders)) against the
     cycle number, one line per cylinder, one panel per figure. ``bands``: the same keys -> half
     widths (a prediction's 2-sigma error bar), drawn as a shaded band around each line and
-    named ``band_label`` in the legend (cycles without a finite half width: no band)."""
+    named ``band_label`` in the legend (cycles without a finite half width: no band). ``flagged``
+    (n_cycles, n_cylinders) bool: those cylinder-cycles are crosses of the cylinder's colour, off
+    its line (:data:`FLAGGED_LABEL`)."""
     keys = [k for k in CYCLE_FIGURES if k in figures]
     fig, axes = _figure(tall=True, rows=len(keys), sharex=True)
     for ax, key in zip(axes, keys, strict=True):
-        values = np.asarray(figures[key], dtype=np.float64)
+        values, marked = _split_flagged(np.asarray(figures[key], dtype=np.float64), flagged)
         half = None if bands is None or key not in bands else np.asarray(bands[key], dtype=np.float64)
+        first_mark = True
         for c, cyl in enumerate(cylinders):
             (line,) = ax.plot(cycles, values[:, c], lw=0.9, marker="." if len(cycles) <= 60 else None,
                               label=f"cylinder {cyl}")
+            if np.isfinite(marked[:, c]).any():
+                ax.plot(cycles, marked[:, c], ls="none", marker="x", ms=4, color=line.get_color(),
+                        label=FLAGGED_LABEL if first_mark else None)
+                first_mark = False
             if half is not None and np.isfinite(half[:, c]).any():
                 ax.fill_between(cycles, values[:, c] - half[:, c], values[:, c] + half[:, c], color=line.get_color(),
                                 alpha=0.2, lw=0, label=band_label if c == 0 and band_label else None)
@@ -257,18 +278,26 @@ def pressure_rise_figure(lines: Sequence[tuple[str, np.ndarray, np.ndarray]], *,
     return fig
 
 
-def scatter_figure(figures: Mapping[str, np.ndarray], cylinders: Sequence[int], *, title: str) -> Figure:
+def scatter_figure(figures: Mapping[str, np.ndarray], cylinders: Sequence[int], *, title: str,
+                   flagged: np.ndarray | None = None) -> Figure:
     """Per-cycle scatters, one colour per cylinder: Pmax against its angle (left) and net IMEP
     against MFB50 (right); ``figures``: ``pmax_bar``, ``theta_pmax_deg``, ``imep_net_bar``,
-    ``mfb50_deg`` -> (n_cycles, n_cylinders)."""
+    ``mfb50_deg`` -> (n_cycles, n_cylinders); ``flagged`` (the same shape, bool): those
+    cylinder-cycles are crosses of the cylinder's colour (:data:`FLAGGED_LABEL`)."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
     pairs = (("theta_pmax_deg", "pmax_bar", "angle of Pmax (deg after firing TDC)", "Pmax (bar)"),
              ("mfb50_deg", "imep_net_bar", "MFB50 (deg after firing TDC)", "net IMEP (bar)"))
     for ax, (xk, yk, xlabel, ylabel) in zip(axes, pairs, strict=True):
         x, y = np.asarray(figures[xk], dtype=np.float64), np.asarray(figures[yk], dtype=np.float64)
+        (x, xm), (y, ym) = _split_flagged(x, flagged), _split_flagged(y, flagged)
+        first_mark = True
         for c, cyl in enumerate(cylinders):
-            ax.plot(x[:, c], y[:, c], ls="none", marker="o", ms=3, alpha=0.8, label=f"cylinder {cyl}")
+            (pts,) = ax.plot(x[:, c], y[:, c], ls="none", marker="o", ms=3, alpha=0.8, label=f"cylinder {cyl}")
+            if np.isfinite(ym[:, c]).any():
+                ax.plot(xm[:, c], ym[:, c], ls="none", marker="x", ms=4, color=pts.get_color(),
+                        label=FLAGGED_LABEL if first_mark else None)
+                first_mark = False
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)

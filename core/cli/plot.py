@@ -320,26 +320,31 @@ def raw_speed_plot(rec: Recording, path: Path) -> Figure:
     return speed_figure(panels, title=_title(path, point, "raw encoder"))
 
 
-def processed_plot(what: str, path: Path, args: argparse.Namespace) -> Figure:
-    """A figure of a processed recording (:func:`~crankpress.process.dataset.load_cycles`)."""
+def processed_plot(what: str, path: Path, rec: Recording, args: argparse.Namespace) -> Figure:
+    """A figure of a processed recording: the per-cycle figures (``cycles``, ``scatter``) of every
+    cycle of ``/derived/cycles`` (:func:`read_cycle_figures`), the traces of the complete cycles
+    (:func:`~crankpress.process.dataset.load_cycles`)."""
     import numpy as np
 
     from ..conventions import rad_s_to_rpm, speed_over_angle_rpm, wrap_local_deg
     from ..process.dataset import load_cycles
     from ..viz import plot as V
 
+    if what in ("cycles", "scatter"):  # every cycle of /derived/cycles, flagged ones marked (not only load_cycles')
+        pc = read_cycle_figures(rec, path)
+        cols = cylinder_columns(pc.cylinders, args.cylinder, path)
+        keys = V.CYCLE_FIGURES if what == "cycles" else ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "mfb50_deg")
+        figures = {k: pc.figures[k][:, cols] for k in keys}
+        flagged = pc.flags[:, cols] != 0
+        n_flagged = int(flagged.sum())
+        detail = f"{len(pc.cycles)} cycles" + (f", {n_flagged} cylinder-cycles flagged (x)" if n_flagged else "")
+        title = _title(path, operating_point(rec.metadata, pc.measured_rpm), detail)
+        if what == "cycles":
+            return V.cycles_figure(pc.cycles, figures, [pc.cylinders[c] for c in cols], title=title, source="measured",
+                                   flagged=flagged)
+        return V.scatter_figure(figures, [pc.cylinders[c] for c in cols], title=title, flagged=flagged)
     cs = load_cycles(path)
     point = operating_point(cs.metadata, float(speed_over_angle_rpm(cs.omega_rad_s.ravel())))
-    if what == "cycles":
-        cols = cylinder_columns(cs.cylinders, args.cylinder, path)
-        figures = {k: cs.metrics[k][:, cols] for k in V.CYCLE_FIGURES}
-        return V.cycles_figure(cs.cycles, figures, [cs.cylinders[c] for c in cols],
-                               title=_title(path, point, f"{len(cs)} cycles"), source="measured")
-    if what == "scatter":
-        cols = cylinder_columns(cs.cylinders, args.cylinder, path)
-        figures = {k: cs.metrics[k][:, cols] for k in ("pmax_bar", "theta_pmax_deg", "imep_net_bar", "mfb50_deg")}
-        return V.scatter_figure(figures, [cs.cylinders[c] for c in cols], title=_title(path, point,
-                                                                                      f"{len(cs)} cycles"))
     count = 1 if what == "pv" else args.count
     shown = shown_cycles(cs.cycles, args.cycle, count, path)
     if what in ("heat-release", "dp-dtheta"):
@@ -364,6 +369,45 @@ def processed_plot(what: str, path: Path, args: argparse.Namespace) -> Figure:
     volume_cm3 = geo.cylinder_volume_m3(local) * 1e6
     return V.pv_figure(volume_cm3, cs.pressure_bar[row, :, col], label=f"cylinder {cylinder}",
                        title=_title(path, point, f"{shown.detail}, cylinder {cylinder}"))
+
+
+@dataclass(frozen=True)
+class CycleFigures:
+    """The per-cycle figures of a processed recording (``/derived/cycles``), every cycle that has
+    any: arrays (cycles, cylinders), NaN (flags 0) where a cylinder has no row in a cycle."""
+
+    cycles: np.ndarray
+    cylinders: tuple
+    figures: dict  # CycleMetrics field -> (n, n_cyl) float
+    flags: np.ndarray  # (n, n_cyl) the CycleFlag bits
+    measured_rpm: float | None  # from the firing times of consecutive cycles (None: no two consecutive)
+
+
+def read_cycle_figures(rec: Recording, path: Path) -> CycleFigures:
+    """:class:`CycleFigures` of every ``/derived/cycles`` row of ``rec`` (flagged ones too: the
+    figures mark them, where :func:`~crankpress.process.dataset.load_cycles` leaves their cycles out)."""
+    import numpy as np
+
+    from ..process.dataset import METRIC_FIELDS
+    from ..recording.blocks import CycleMetrics
+
+    rows = [b for _, _, b in rec.iter_messages(["/derived/cycles"]) if isinstance(b, CycleMetrics)]
+    if not rows:
+        raise ValueError(f"{path}: no per-cycle figures (no /derived/cycles messages)")
+    cycles = np.array(sorted({b.cycle for b in rows}), dtype=np.int64)
+    cylinders = tuple(sorted({b.cylinder for b in rows}))
+    row, col = {k: i for i, k in enumerate(cycles.tolist())}, {c: j for j, c in enumerate(cylinders)}
+    figures = {f: np.full((len(cycles), len(cylinders)), np.nan) for f in METRIC_FIELDS}
+    flags = np.zeros((len(cycles), len(cylinders)), dtype=np.int64)
+    time_s = np.full(flags.shape, np.nan)
+    for b in rows:
+        i, j = row[b.cycle], col[b.cylinder]
+        flags[i, j], time_s[i, j] = b.flags, b.time_s
+        for f in METRIC_FIELDS:
+            figures[f][i, j] = getattr(b, f)
+    period = (np.diff(time_s, axis=0) / np.diff(cycles)[:, None])[np.diff(cycles) == 1]  # s per engine cycle
+    period = period[np.isfinite(period) & (period > 0)]
+    return CycleFigures(cycles, cylinders, figures, flags, 120.0 / float(np.median(period)) if period.size else None)
 
 
 def combustion_traces(cs: CycleSet, rows: Sequence[int], cylinders: Sequence[int]) -> list[CylinderTraces]:
@@ -394,6 +438,21 @@ def combustion_traces(cs: CycleSet, rows: Sequence[int], cylinders: Sequence[int
     return out
 
 
+def no_window_message(cs: CycleSet, shown: Shown, path: Path) -> str:
+    """Why no cylinder cycle of the shown cycles has its -360 .. 360 deg: the neighbouring cycles that
+    are not complete cycles (with the reason :func:`~crankpress.process.dataset.load_cycles` left them
+    out), and the cycles whose neighbours both are (or that none has)."""
+    kept = {int(k) for k in cs.cycles}
+    why = dict(cs.dropped)
+    out = sorted({int(k) + d for k in shown.cycles for d in (-1, 1)} - kept)
+    lacks = "; ".join(f"cycle {k}: {why.get(k, 'not in the file')}" for k in out)
+    inner = [k for k in sorted(kept) if k - 1 in kept and k + 1 in kept]
+    advice = (f"choose a --cycle whose neighbours are complete too: {_ranges(np.asarray(inner))}" if inner else
+              f"no cycle of the file has both neighbours complete (complete cycles: {_ranges(cs.cycles)})")
+    return (f"{path}: {shown.detail} has no cylinder cycle whose -360 .. 360 deg are all in complete cycles"
+            + (f" (left out: {lacks})" if lacks else "") + f"; {advice}")
+
+
 def combustion_plot(what: str, cs: CycleSet, shown: Shown, path: Path, args: argparse.Namespace,
                     title: str) -> Figure:
     """The heat-release or dp/dtheta figure of the shown cycles (``--cylinder``: one cylinder)."""
@@ -403,8 +462,7 @@ def combustion_plot(what: str, cs: CycleSet, shown: Shown, path: Path, args: arg
     cols = cylinder_columns(cs.cylinders, args.cylinder, path)
     traces = combustion_traces(cs, [int(r) for r in shown.rows], [cs.cylinders[c] for c in cols])
     if not traces:
-        raise ValueError(f"{path}: {shown.detail} has no cylinder cycle whose -360 .. 360 deg are all in the file; "
-                         "choose another --cycle")
+        raise ValueError(no_window_message(cs, shown, path))
     cfg = MetricsConfig()
     local = [(f"cylinder {t.cylinder}, cycle {t.cycle}", t.local_deg) for t in traces]
     if what == "heat-release":
@@ -568,7 +626,7 @@ def plot_figure(path: Path, args: argparse.Namespace,
     if kind == "raw":
         return what, raw_speed_plot(rec, path)
     if kind == "processed":
-        return what, processed_plot(what, path, args)
+        return what, processed_plot(what, path, rec, args)
     return what, predicted_plot(what, path, rec, args)
 
 

@@ -229,14 +229,21 @@ def test_heat_release_and_dp_dtheta_are_the_chains(files, key, cylinder):
 
 @pytest.mark.slow
 def test_scatter_points_are_the_per_cycle_figures(files):
-    cs = load_cycles(files["processed4"])
+    """Every row of /derived/cycles, in cycle order (also the cycles load_cycles leaves out: the first,
+    which the kinematics do not cover); none is flagged here, so there are no crosses."""
+    rows = sorted(open_recording(files["processed4"]).iter_messages(["/derived/cycles"]),
+                  key=lambda m: (m[2].cycle, m[2].cylinder))
+    assert len({m[2].cycle for m in rows}) > len(load_cycles(files["processed4"]))
     _, fig = plot_figure(files["processed4"], _args(what="scatter"))
     left, right = fig.axes
+    assert len(left.lines) == len(right.lines) == 4
     for c in range(4):
-        np.testing.assert_array_equal(left.lines[c].get_xdata(), cs.metrics["theta_pmax_deg"][:, c])
-        np.testing.assert_array_equal(left.lines[c].get_ydata(), cs.metrics["pmax_bar"][:, c])
-        np.testing.assert_array_equal(right.lines[c].get_xdata(), cs.metrics["mfb50_deg"][:, c])
-        np.testing.assert_array_equal(right.lines[c].get_ydata(), cs.metrics["imep_net_bar"][:, c])
+        mine = [b for _, _, b in rows if b.cylinder == c + 1]
+        for line, x, y in ((left.lines[c], "theta_pmax_deg", "pmax_bar"),
+                           (right.lines[c], "mfb50_deg", "imep_net_bar")):
+            keep = np.isfinite(line.get_ydata())
+            np.testing.assert_array_equal(line.get_xdata()[keep], [getattr(b, x) for b in mine])
+            np.testing.assert_array_equal(line.get_ydata()[keep], [getattr(b, y) for b in mine])
 
 
 @pytest.mark.slow
@@ -376,3 +383,41 @@ def test_a_prediction_outside_the_models_range_says_so_in_its_title(files, tmp_p
         text = svg.read_text(encoding="utf-8")
         assert (f"{n}/{n} cycles outside the model&#39;s range" in text
                 or f"{n}/{n} cycles outside the model's range" in text) == shown, src
+
+
+@pytest.mark.slow
+def test_flagged_cycles_are_marked_in_the_per_cycle_figures_not_left_out(tmp_path):
+    """A clipped recording (SATURATED on most cycles of some cylinder): load_cycles keeps only the
+    cycles no cylinder clipped (3 of 19 here), but the cycles and scatter figures show every row of
+    /derived/cycles, the flagged ones as crosses off the lines, and say how many; a combustion figure
+    that needs a left-out neighbour names it and why."""
+    clipped = SimConfig().replace(pressure_sensor={"clip_v": 1.2})  # 18 bar: Pmax ~ 18-20 bar at 20 N m
+    record(SimTestBed(clipped, speed_rpm=1000, load_nm=20, cycles=20, seed=0), tmp_path / "clip.mcap",
+           progress=False)
+    src = tmp_path / "clip_p.mcap"
+    assert main(["process", str(tmp_path / "clip.mcap"), "-o", str(src), "-q"]) == 0
+    rows = [b for _, _, b in open_recording(src).iter_messages(["/derived/cycles"])]
+    flagged = {(b.cycle, b.cylinder) for b in rows if b.flags}
+    cs = load_cycles(src)
+    assert 0 < len(cs) < len({b.cycle for b in rows}) - 5 and len(flagged) > 10  # most cycles are left out there
+    _, fig = plot_figure(src, _args(what="scatter"))
+    title = fig.texts[0].get_text()
+    assert f"{len({b.cycle for b in rows})} cycles, {len(flagged)} cylinder-cycles flagged (x)" in title
+    left = fig.axes[0]
+    points = {(float(x), float(y)) for ln in left.lines for x, y in zip(ln.get_xdata(), ln.get_ydata())
+              if np.isfinite(y)}
+    assert points == {(b.theta_pmax_deg, b.pmax_bar) for b in rows}  # every cylinder-cycle, none twice
+    crosses = {(float(x), float(y)) for ln in left.lines if ln.get_marker() == "x"
+               for x, y in zip(ln.get_xdata(), ln.get_ydata()) if np.isfinite(y)}
+    assert crosses == {(b.theta_pmax_deg, b.pmax_bar) for b in rows if b.flags}
+    _, fig = plot_figure(src, _args(what="cycles"))
+    top = fig.axes[0]
+    shown = {(int(x), float(y)) for ln in top.lines for x, y in zip(ln.get_xdata(), ln.get_ydata()) if np.isfinite(y)}
+    assert shown == {(b.cycle, b.pmax_bar) for b in rows}
+    assert {(int(x), float(y)) for ln in top.lines if ln.get_marker() == "x"
+            for x, y in zip(ln.get_xdata(), ln.get_ydata()) if np.isfinite(y)} == \
+        {(b.cycle, b.pmax_bar) for b in rows if b.flags}
+    kept = [int(k) for k in cs.cycles]
+    lonely = next(k for k in kept if k - 1 not in kept)
+    with pytest.raises(ValueError, match=rf"cycle {lonely - 1}: cylinder \d clipped .*\(SATURATED\)"):
+        plot_figure(src, _args(what="heat-release", cycle=lonely))
