@@ -33,6 +33,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
+from ..recording.info import missing_data
 
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
            "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
@@ -63,6 +64,8 @@ TRACE_BATCH_CYCLES = 32
 TABLE_FORMATS = ("parquet", "csv")
 #: The failures table of a batch, beside ``cycles/``.
 FAILURES_NAME = "failures.parquet"
+#: What to do with a ``crankpress predict`` output given as the processed recording (:func:`missing_data`).
+_EXPORT_IT = "export the processed recording it was made from, with --prediction for its reconstructed figures"
 _PART_NAME = "part-0.parquet"
 
 
@@ -133,20 +136,6 @@ def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dic
     return rows, rec.metadata, {t.topic for t in rec.topics()}
 
 
-def missing_data(path: str | Path, topics: set[str], what: str, topic: str) -> str:
-    """The error of a recording ``path`` (with ``topics``) that has no ``topic`` (``what`` it holds):
-    a raw recording (process it first), a prediction (export its processed recording), or one
-    processed without cylinder pressure."""
-    head = f"{path}: no {what} (no {topic} messages)"
-    if PREDICTED_CYCLES_TOPIC in topics:
-        return (f"{head}; it is a `crankpress predict` output: export the processed recording it was made "
-                "from, with --prediction for its reconstructed figures")
-    if any(t.startswith("/derived/") for t in topics):
-        return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "
-                "recording); process a recording with pressure channels (`crankpress process`)")
-    return f"{head}; it is a raw recording: process it first (`crankpress process {Path(path).name}`)"
-
-
 def _number(value: object) -> float:
     """A metadata number as float (NaN when missing or not a number)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -190,7 +179,8 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     """
     rows, metadata, topics = _read_metrics(derived, CYCLES_TOPIC)
     if not rows:
-        raise ValueError(missing_data(derived, topics, "per-cycle figures", CYCLES_TOPIC))
+        raise ValueError(missing_data(derived, topics, "per-cycle figures", CYCLES_TOPIC,
+                                      prediction=_EXPORT_IT))
     speed_rpm, load_nm = operating_point(metadata)
     prov = metadata.get("provenance") or {}
     if source_sha256 is None:
@@ -342,7 +332,7 @@ def trace_batches(derived: str | Path, *, recording: str, cycles_per_batch: int 
             metric_rows.setdefault(b.cycle, {})[b.cylinder] = b
     if not pressure:
         raise ValueError(missing_data(derived, {t.topic for t in rec.topics()}, "cylinder pressures",
-                                      "/derived/pressure"))
+                                      "/derived/pressure", prediction=_EXPORT_IT))
     blocks = [pressure[k] for k in sorted(pressure)]
     step = blocks[0].step_deg
     n, n_cyl = blocks[0].pressure_bar.shape

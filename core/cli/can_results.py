@@ -206,7 +206,7 @@ def add_results_log(sub: argparse._SubParsersAction) -> None:
 def run_results_log(args: argparse.Namespace) -> int:
     from ..process.can_results import LOG_WRITERS, write_results_log
     from ..recording.blocks import CycleMetrics
-    from ..recording.info import RecordingInfo
+    from ..recording.info import RecordingInfo, missing_data
     from ..recording.output import OutputKind, atomic_output
     from ..recording.reader import open_recording
     from .options import refuses_existing
@@ -219,9 +219,9 @@ def run_results_log(args: argparse.Namespace) -> int:
         return 2
     rec = open_recording(args.file)
     topic = "/derived/cycles"
-    if topic not in {t.topic for t in rec.topics()}:
-        raise ValueError(f"{args.file}: no {topic} (per-cycle results); process it first with "
-                         f"`crankpress process {args.file}`")
+    topics = {t.topic for t in rec.topics()}
+    if topic not in topics:
+        raise ValueError(missing_data(args.file, topics, "per-cycle results", topic))
     cylinders = RecordingInfo.from_recording(rec).engine.geometry.n_cylinders
     blocks = [b for _, _, b in rec.iter_messages([topic, "/events"])]  # the skipped cycles' markers too
     indicated = sorted({b.cylinder for b in blocks if isinstance(b, CycleMetrics)})

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
-           "RAW_PREFIX", "SOURCE_DURATION_KEY", "block_span_s"]
+           "RAW_PREFIX", "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -413,3 +413,17 @@ def _with_path(info: RecordingInfo, path: str | Path) -> RecordingInfo:
     from dataclasses import replace
 
     return replace(info, path=Path(path))
+
+
+def missing_data(path: str | Path, topics: set[str], what: str, topic: str, *,
+                 prediction: str = "give the processed recording it was made from") -> str:
+    """The error of a recording ``path`` (with ``topics``) that has no ``topic`` (``what`` it holds):
+    a raw recording (process it first), a prediction (``prediction``: what to give instead; it holds
+    ``/model/`` topics only), or one processed without cylinder pressure."""
+    head = f"{path}: no {what} (no {topic} messages)"
+    if "/model/cycles" in topics:
+        return f"{head}; it is a `crankpress predict` output: {prediction}"
+    if any(t.startswith("/derived/") for t in topics):
+        return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "
+                "recording); process a recording with pressure channels (`crankpress process`)")
+    return f"{head}; it is a raw recording: process it first (`crankpress process {Path(path).name}`)"

@@ -164,8 +164,32 @@ def test_results_log_default_name_and_a_raw_file_refused(live, capsys):
     assert main(["results-log", str(tmp / "run_processed.mcap")]) == 0
     assert (tmp / "run_processed_results.asc").stat().st_size > 0
     assert main(["results-log", str(tmp / "run.mcap"), "-o", str(tmp / "raw.asc")]) == 2
-    assert "no /derived/cycles (per-cycle results); process it first" in capsys.readouterr().err
+    assert "no per-cycle results (no /derived/cycles messages); it is a raw recording: process it first" \
+        in capsys.readouterr().err
     assert not (tmp / "raw.asc").exists()
+
+
+def test_results_log_of_a_prediction_or_a_file_without_pressure_says_what_to_give(live, capsys):
+    """A `crankpress predict` output (its /model/cycles, no /derived/cycles) is not to be processed (the
+    advice was `crankpress process PRED.mcap`): the processed recording it was made from is; a file
+    processed without cylinder pressure needs a recording with pressure channels."""
+    from dataclasses import replace
+
+    from crankpress.recording.recorder import Recorder
+
+    _, _, metrics, tmp = live
+    pred = tmp / "run_processed_pred.mcap"
+    with Recorder(pred, {"prediction": {"model": "m.json"}}) as rec:
+        rec.write(replace(metrics[0], source="RAGD"), "/model/cycles")
+    assert main(["results-log", str(pred), "-o", str(tmp / "pred.asc")]) == 2
+    err = capsys.readouterr().err
+    assert "it is a `crankpress predict` output: give the processed recording it was made from" in err
+    assert "crankpress process" not in err and not (tmp / "pred.asc").exists()
+    bare = tmp / "kinematics_only.mcap"
+    with Recorder(bare, {}) as rec:
+        rec.write(metrics[0], "/derived/other")  # a /derived/ topic, no /derived/cycles
+    assert main(["results-log", str(bare), "-o", str(tmp / "bare.asc")]) == 2
+    assert "it was processed without cylinder pressure" in capsys.readouterr().err
 
 
 def test_results_dbc_without_cantools_says_what_to_install(tmp_path, capsys, monkeypatch):
