@@ -245,7 +245,7 @@ def process_task(job: BatchJob) -> TaskResult:
     """
     from .cycle_table import cycle_table, write_partition
     from .derived import sha256_of
-    from .offline import process_file, refuse_unusable
+    from .offline import figure_warnings, process_file, refuse_unusable
 
     start = time.perf_counter()
     sha = sha256_of(job.src)
@@ -269,10 +269,12 @@ def process_task(job: BatchJob) -> TaskResult:
     if refusal is not None:
         raise BatchError(refusal.removeprefix("error: "))
     notes += [n for n in (summary.tdc_note, *(f"warning: {w}" for w in summary.warnings)) if n]
+    notes += figure_warnings(summary)  # as `process` prints them: clipped cylinders, flags, a COV no spread
     outputs = [job.derived]
     if job.model is not None and job.predicted is not None and job.predict is not None:
         if summary.counts.get("CycleMetrics"):
-            job.predict(job.model, job.derived, job.predicted, overwrite=True, warn=notes.append)
+            job.predict(job.model, job.derived, job.predicted, overwrite=True,
+                        warn=lambda w: notes.append(f"warning: {w}"))
             outputs.append(job.predicted)
         else:
             notes.append("warning: no cycles (no pressure processed): nothing to predict")

@@ -747,6 +747,33 @@ def format_summary(s: ProcessSummary) -> str:
     return "\n".join(fit(line) for line in lines)
 
 
+def flag_meanings() -> dict:
+    """What each :class:`~crankpress.recording.blocks.CycleFlag` means for the figures, and what to do
+    (the warnings of :func:`format_figures` and :func:`figure_warnings`)."""
+    from ..recording.blocks import CycleFlag
+
+    return {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
+            CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
+            CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "
+                                   "an arbitrary frame; state tdc_offset_deg in the engine description "
+                                   "(`crankpress tdc`)",
+            CycleFlag.SATURATED: "raw samples at the ADC rail or on a flat top (clipped): excluded from the "
+                                 "statistics; lower the amplifier's gain or widen the ADC range",
+            CycleFlag.PEGGING_DRIFT: "the pegging offset departs from its neighbours' (a step of the sensor's "
+                                     "offset or a thermal shock; CycleMetrics.peg_offset_bar per cycle): excluded "
+                                     "from the statistics"}
+
+
+def figure_warnings(s: ProcessSummary) -> list[str]:
+    """One ``warning: ...`` line per :class:`~crankpress.recording.blocks.CycleFlag` that occurs in a
+    run's per-cycle figures, without its counts (which differ from recording to recording; a batch
+    counts the recordings that had each warning, its table has every cycle's flags)."""
+    from .flags import flag_counts
+
+    what = flag_meanings()
+    return [f"warning: cylinder-cycles flagged {flag.name}: {what[flag]}" for flag in flag_counts(s.flags)]
+
+
 def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
                    clipped: Sequence[tuple[int, float, float]] = (), combustion: Sequence[int] = (),
                    knock: Sequence[tuple[float, float]] = ()) -> list[str]:
@@ -764,16 +791,7 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     from .metrics import figure_statistics
 
     lines: list[str] = []
-    what = {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
-            CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
-            CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "
-                                   "an arbitrary frame; state tdc_offset_deg in the engine description "
-                                   "(`crankpress tdc`)",
-            CycleFlag.SATURATED: "raw samples at the ADC rail or on a flat top (clipped): excluded from the "
-                                 "statistics; lower the amplifier's gain or widen the ADC range",
-            CycleFlag.PEGGING_DRIFT: "the pegging offset departs from its neighbours' (a step of the sensor's "
-                                     "offset or a thermal shock; CycleMetrics.peg_offset_bar per cycle): excluded "
-                                     "from the statistics"}
+    what = flag_meanings()
     for flag, n in flag_counts(flags).items():
         if flag is CycleFlag.SATURATED and len(clipped) == len(flags):
             lines.extend("  warning: " + w for w in saturation_warnings(flags, clipped))

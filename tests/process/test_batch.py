@@ -252,3 +252,36 @@ def test_model_predicts_every_recording_with_cycles(campaign, capsys):
     made_from = json.loads((out / MANIFEST_DIR / f"{key}.json").read_text())["made_from"]
     weights = model_files(d / "m.json")
     assert weights and made_from["model_sha256"] == files_sha256([d / "m.json", *weights])  # weights count too
+
+
+def test_a_tasks_notes_keep_the_flag_and_prediction_warnings(tmp_path):
+    """A clipped recording (SATURATED cycles, which `process` warns of) and a prediction that warns: the
+    task's notes, which the batch summary counts per warning, hold both (the clipping was not among them,
+    and the prediction's warnings, handed on without the "warning:" prefix, were filtered out)."""
+    from dataclasses import replace
+
+    from crankpress.acquire.sim.config import SimConfig
+    from crankpress.recording.reader import open_recording
+    from crankpress.recording.recorder import Recorder
+
+    src = tmp_path / "runs" / "clip.mcap"
+    src.parent.mkdir()
+    clipped = SimConfig().replace(pressure_sensor={"clip_v": 1.2})  # 18 bar: Pmax ~ 18-20 bar at 20 N m
+    record(SimTestBed(clipped, speed_rpm=1000, load_nm=20, cycles=8, seed=0), src, progress=False)
+
+    def predict(model, derived, predicted, *, overwrite, warn):
+        with Recorder(predicted, {"prediction": {"model": str(model)}}) as rec:
+            for _, _, b in open_recording(derived).iter_messages(["/derived/cycles"]):
+                rec.write(replace(b, source="RAGD"), "/model/cycles")
+        warn("its load 20 Nm lies outside the trained load range 10-10 Nm")
+
+    out = tmp_path / "out"
+    job = BatchJob(src, "clip", out, out / "derived" / "clip_processed.mcap", out / "derived" / "clip_pred.mcap",
+                   model=src, predict=predict, code=code_version())
+    result = process_task(job)
+    assert result.status == "processed" and result.rows > 0
+    flags = read_campaign(out).column("flags").to_pylist()
+    assert any(f & 8 for f in flags)  # SATURATED cycles in the table ...
+    assert any(n.startswith("warning: cylinder-cycles flagged SATURATED: raw samples at the ADC rail")
+               for n in result.notes)  # ... and in the summary, once a recording whatever the counts
+    assert "warning: its load 20 Nm lies outside the trained load range 10-10 Nm" in result.notes
