@@ -320,9 +320,14 @@ class CsvSource(MappedFileSource):
         m = self.map
         if not (m.counters or m.sampled):
             return []
+        span = None  # the streamed analogue rows, row 0 at t = 0, for the counters' span to agree with
+        if m.analog_channels and m.counters and self._fs:
+            span = (0.0, next(iter(self._whole_columns().values())).shape[0] / self._fs)
+        clock = (f"csv.time_unit = {m.csv.get('time_unit', 's')!r} of the time column {self.time_column!r}"
+                 if self.time_column is not None and "sample_rate_hz" not in m.csv else "csv.sample_rate_hz")
         out = build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), self._read_whole,
                            block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes,
-                           rates_exact=False)
+                           rates_exact=False, analog_span_s=span, clock=lambda: clock)
         self._whole = None  # the blocks hold what is needed now
         return out
 

@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +65,7 @@ from ..plausibility import (
     named_unit_problem,
     pressure_unit_bar,
     rate_problem,
+    span_problem,
     speed_problem,
 )
 from ..recording.blocks import AnalogBlock, AnalogChannel, CounterBlock, CounterKind, Marker, ToothBlock
@@ -83,7 +84,7 @@ else:  # pragma: no cover
 
 __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_engine", "build_blocks",
            "place_counters", "counters_metadata", "check_pressure_samples", "add_pressure_samples",
-           "check_speed", "check_rate",
+           "check_speed", "check_rate", "check_spans",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
            "mapped_sensors_metadata", "UNIFORM_STEP_TOL", "TIME_UNITS"]
@@ -495,7 +496,9 @@ def _prop(table, props, key, default):
 
 
 def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file",
-                 notes: list | None = None, rates_exact: bool = True) -> list:
+                 notes: list | None = None, rates_exact: bool = True,
+                 analog_span_s: tuple[float, float] | None = None,
+                 clock: Callable[[], str] | None = None) -> list:
     """Raw blocks of every mapped channel, sorted by time (with a ``glitch`` Marker for each
     glitch dropped from a sampled signal).
 
@@ -514,11 +517,19 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         ``sample_rate_hz`` must equal them within
         :data:`~crankpress.plausibility.EXACT_RATE_TOLERANCE`; False: measured from a printed
         time column (:data:`~crankpress.plausibility.RATE_TOLERANCE`).
+    analog_span_s : (float, float), optional
+        The span of the analogue samples, s, for a source that streams them itself (``m`` then
+        maps no analogue channel); with counters it is checked against theirs (:func:`check_spans`),
+        as the samples read here are.
+    clock : callable, optional
+        ``clock()`` says where the analogue samples' time comes from (the unit of a time master),
+        for the advice of :func:`check_spans`.
     """
     from .sampled_edges import counter_block, find_gaps, merge_split_teeth, tooth_block
 
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
-    for tr in place_counters(m, read, origin=origin).trains:
+    trains = place_counters(m, read, origin=origin).trains
+    for tr in trains:
         if tr.role == "rev":
             check_speed(tr.t_s, 1, f"{origin}: counters.rev")
         for a, b in _splits(tr.t_s, block_s):
@@ -549,6 +560,9 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
             raise SourceError(f"{origin}: analog channels differ in length "
                               f"({', '.join(str(c.shape[0]) for c in cols)} samples); export the channels over the "
                               "same time")
+        analog_span_s = (0.0, cols[0].shape[0] / float(fs))
+    check_spans(trains, analog_span_s, origin, clock)
+    if m.analog_channels:
         codes = np.ascontiguousarray(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
         per = max(1, int(round(block_s * fs)))
         for a in range(0, codes.shape[0], per):
@@ -910,6 +924,25 @@ def check_rate(stated_hz: float, own_hz: float | None, stated: str, own: str, *,
     why = rate_problem(stated_hz, float(own_hz), stated, own, tol) if own_hz else None
     if why is not None:
         raise SourceError(why)
+
+
+def check_spans(trains: Sequence[PlacedTrain], analog_span_s: tuple[float, float] | None, origin: str,
+                clock: Callable[[], str] | None = None) -> None:
+    """Refuse counter trains and ADC samples (spanning ``analog_span_s``, s) of one import whose
+    time spans disagree (:func:`~crankpress.plausibility.span_problem`): the samples' time axis in
+    the wrong unit or at the wrong rate. Nothing to check without either. :class:`SourceError`
+    naming ``origin``, both spans and ``clock()`` (default: the sample rate and the counters'
+    ``timebase_hz``)."""
+    trains = [tr for tr in trains if tr.t_s.size]
+    if not trains or analog_span_s is None:
+        return
+    edges_s = (min(float(tr.t_s[0]) for tr in trains), max(float(tr.t_s[-1]) for tr in trains))
+    names = ", ".join(f"counters.{tr.role}" for tr in trains)
+    hint = clock() if clock is not None else "the analogue sample rate"
+    why = span_problem(edges_s, analog_span_s, f"the edges of {names}", "the analogue samples",
+                       f"{hint} and the counters' timebase_hz")
+    if why is not None:
+        raise SourceError(f"{origin}: {why}")
 
 
 def _splits(t_s, block_s):

@@ -488,7 +488,15 @@ class MdfSource(MappedFileSource):
     def blocks(self) -> Iterator:
         self._sampled_notes: list[str] = []
         yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path),
-                                notes=self._sampled_notes)
+                                notes=self._sampled_notes, clock=self._clock)
+
+    def _clock(self) -> str:
+        """Where the analogue samples' time comes from: the first channel's time master and its unit."""
+        role, t = next(iter(self.map.analog_channels.items()))
+        w = self._channel(f"analog.channels.{role}", t)
+        _, name, _, unit = self.file.master(w.group)
+        said = f"it says {unit.strip()!r}" if unit.strip() else "it has no unit, read as s"
+        return f"the unit of the time master {name!r} of channel {w} ({said})"
 
     def close(self) -> None:
         f = getattr(self, "file", None)

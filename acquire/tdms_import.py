@@ -201,4 +201,5 @@ class TdmsSource(MappedFileSource):
     def blocks(self) -> Iterator:
         self._sampled_notes: list[str] = []
         yield from build_blocks(self.map, self._read, block_s=self.block_s, origin=str(self.path),
-                                notes=self._sampled_notes)
+                                notes=self._sampled_notes,
+                                clock=lambda: "the channels' wf_increment (s per sample) or [analog] sample_rate_hz")

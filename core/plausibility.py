@@ -26,7 +26,8 @@ if TYPE_CHECKING:  # numpy is imported where it is used: every --help reads this
 
 __all__ = ["PlausibilityError", "PRESSURE_UNITS", "VOLT_UNITS", "pressure_unit_bar", "PRESSURE_LIMIT_BAR",
            "PressureSpan", "SPEED_RANGE_RPM", "speed_problem", "median_speed_rpm", "RATE_TOLERANCE",
-           "EXACT_RATE_TOLERANCE", "rate_problem", "named_unit_problem", "GEOMETRY_RANGES", "geometry_problem",
+           "EXACT_RATE_TOLERANCE", "rate_problem", "SPAN_OVERLAP_MIN", "span_problem", "named_unit_problem",
+           "GEOMETRY_RANGES", "geometry_problem",
            "engine_contradictions"]
 
 
@@ -201,6 +202,48 @@ def rate_problem(stated_hz: float, own_hz: float, stated: str, own: str,
                 f"{stated} = {stated_hz:.9g} Hz disagrees with {own} ({own_hz:.9g} Hz) by {pct:+.2g} %, more than "
                 f"the {tolerance:g} of a rate the file stores; remove it or correct it")
     return None
+
+
+#: Least share of the longer of two time spans that the other must overlap, for counter edges
+#: and ADC samples of one import (one recording, one capture). Both run over the capture: their
+#: ends differ by the arming of the cards (counters free-running from tens of ms before the
+#: trigger, a train that stops before the last samples), a few per cent of a file's length, a
+#: few tens of per cent on a capture of 0.2 s. Samples on a time axis in the wrong unit (an MDF
+#: time master marked s holding ms, a CSV ``time_unit`` of ms for a column in s) span 1000 times
+#: the edges (or 1/1000), an overlap of 0.1 %; a sample rate wrong by more than 2x falls below too.
+SPAN_OVERLAP_MIN = 0.5
+
+#: Time units a span ratio is recognised as, for the hint (factor of the analogue span over the edges').
+_SPAN_FACTORS = ((1e3, "ms"), (1e6, "us"), (1e9, "ns"), (60.0, "min"))
+
+
+def span_problem(edges_s: tuple[float, float], samples_s: tuple[float, float], edges: str, samples: str,
+                 clock: str) -> str | None:
+    """Why counter edges spanning ``edges_s`` (s since the trigger, from their timebase) and ADC
+    samples spanning ``samples_s`` (from their sample rate or time axis) cannot be one recording:
+    their overlap is less than :data:`SPAN_OVERLAP_MIN` of the longer span; else None.
+
+    ``edges`` and ``samples`` name them, ``clock`` is where the samples' time comes from (the
+    unit of a time master, ``time_unit``, a rate), named in the advice."""
+    (e0, e1), (s0, s1) = (float(edges_s[0]), float(edges_s[1])), (float(samples_s[0]), float(samples_s[1]))
+    de, ds = e1 - e0, s1 - s0
+    if not (de > 0 and ds > 0 and math.isfinite(de) and math.isfinite(ds)):
+        return None
+    overlap = max(0.0, min(e1, s1) - max(e0, s0))
+    if overlap >= SPAN_OVERLAP_MIN * max(de, ds):
+        return None
+    ratio = ds / de
+    guess = ""
+    for f, unit in _SPAN_FACTORS:
+        if abs(ratio / f - 1) < 0.1:
+            guess = f", as if the samples' times were in {unit} and read as s"
+        elif abs(ratio * f - 1) < 0.1:
+            guess = f", as if the samples' times were in s and read as {unit}"
+        if guess:
+            break
+    return (f"{samples} span {s0:.6g} .. {s1:.6g} s, {edges} {e0:.6g} .. {e1:.6g} s (on their timebase): "
+            f"{ratio:.4g} times as long{guess}; the samples and edges of one recording overlap for most of their "
+            f"span, these for {overlap:.3g} s (less than {SPAN_OVERLAP_MIN:.0%} of the longer): check {clock}")
 
 
 #: Plausible engine geometry: quantity -> (low, high). Bore and stroke, mm: from small

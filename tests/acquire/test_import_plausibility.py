@@ -14,7 +14,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.sources import SourceError
 from crankpress.acquire.tdms_import import TdmsSource
 from crankpress.cli import main
-from crankpress.plausibility import PRESSURE_UNITS, PressureSpan, median_speed_rpm
+from crankpress.plausibility import PRESSURE_UNITS, PressureSpan, median_speed_rpm, span_problem
 from crankpress.recording.reader import open_recording
 
 SCOPE_MAP = doc_files()["scope.toml"]
@@ -143,6 +143,35 @@ def test_tdms_rate_a_little_off_wf_increment_is_refused(bed, capsys):
 def test_tdms_good_file_imports(bed, capsys):
     rc, err, _ = _import(bed, "[analog]\nsample_rate_hz = 20000.0\n" + MAP, capsys, data="run.tdms")
     assert rc == 0, err
+
+
+def test_spans_of_edges_and_samples_at_the_ends_of_a_normal_capture_agree():
+    """Counters free-running 30 ms before the trigger, a train that stops before the last samples,
+    a 0.2 s capture whose counters start 40 ms late: one recording. A time axis in ms read as s
+    (1000x), in s read as ms, or a rate wrong by 3x is not."""
+    assert span_problem((-0.03, 1.2), (0.0, 1.15), "e", "s", "c") is None
+    assert span_problem((0.0, 1.1), (0.0, 1.2), "e", "s", "c") is None
+    assert span_problem((0.04, 0.2), (0.0, 0.2), "e", "s", "c") is None
+    why = span_problem((0.0, 1.2), (0.0, 1200.0), "the edges", "the samples", "the master's unit")
+    assert why is not None and "the samples span 0 .. 1200 s, the edges 0 .. 1.2 s" in why
+    assert "1000 times as long, as if the samples' times were in ms and read as s" in why
+    assert why.endswith("check the master's unit")
+    why = span_problem((0.0, 1.2), (0.0, 0.0012), "e", "s", "c")
+    assert why is not None and "in s and read as ms" in why
+    assert span_problem((0.0, 1.2), (0.0, 3.6), "e", "s", "c") is not None
+
+
+def test_tdms_wf_increment_in_ms_is_refused_naming_both_spans(bed, capsys):
+    """wf_increment written in ms (0.05 for a 20 kHz channel): the samples span 1000 times the
+    edges; it imported without a word and process failed with 'cannot tell the firing TDC'."""
+    (bed / "ms.tdms").unlink(missing_ok=True)
+    _write_tdms(bed / "ms.tdms", open_recording(bed / "run.mcap"),
+                channel_props=lambda j, ch, p: {**p, "wf_increment": p["wf_increment"] * 1e3})
+    rc, err, out = _import(bed, MAP, capsys, data="ms.tdms")
+    assert rc == 2 and not out.exists(), err
+    assert "ms.tdms: the analogue samples span 0 .. " in err and "the edges of counters.rev, counters.deg 0 .. " in err
+    assert "1000 times as long, as if the samples' times were in ms and read as s" in err, err
+    assert "check the channels' wf_increment (s per sample) or [analog] sample_rate_hz" in err, err
 
 
 def test_tdms_scale_slope_that_puts_the_pressure_out_of_range_is_refused(bed):

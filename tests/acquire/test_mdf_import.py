@@ -259,6 +259,34 @@ def test_a_time_master_in_ms_or_us_is_read_in_its_unit(tmp_path, original, unit,
         same(a, b, f"block {i}")
 
 
+def test_a_time_master_marked_s_holding_ms_is_refused_at_import(tmp_path, original):
+    """The ADC group's master says "s" but holds ms: read as 20 Hz, the samples spanned 1000 times
+    the encoder's edges; it imported silently and only process failed ("cannot tell the firing
+    TDC"). Their spans must agree; the error names both and the master's unit. The same master
+    with its unit corrected imports, and so does an ADC group that stops 5 % before the edges."""
+    mf4 = write_mf4(tmp_path / "ms.mf4", original, adc_time=lambda t: t * 1e3)
+    with pytest.raises(SourceError) as err:
+        list(MdfSource(mf4, _mapping(tmp_path)).blocks())
+    msg = str(err.value)
+    n = sum(len(b.codes) for b in original.blocks("/raw/adc"))  # samples, at 20 Hz read from the master
+    assert f"ms.mf4: the analogue samples span 0 .. {n / 20:.6g} s, the edges of counters.rev, counters.deg 0 .. " \
+        in msg
+    assert "1000 times as long, as if the samples' times were in ms and read as s" in msg, msg
+    assert "check the unit of the time master 'time' of channel 'Cylinder 1' (group 2, 'ADC') (it says 's')" in msg
+    with MDF(str(mf4)) as f:  # the same file with its master's unit corrected imports
+        gi = next(g for g, grp in enumerate(f.groups) if grp.channel_group.acq_name == "ADC")
+        f.groups[gi].channels[f.masters_db[gi]].unit = "ms"
+        f.save(tmp_path / "ms_unit.mf4", overwrite=True)
+    assert any(isinstance(b, AnalogBlock) for b in MdfSource(tmp_path / "ms_unit.mf4", _mapping(tmp_path)).blocks())
+    adc = original.blocks("/raw/adc")
+    codes = np.concatenate([b.codes for b in adc])
+    keep = int(0.95 * codes.shape[0])
+    short = dataclasses.replace(adc[0], codes=codes[:keep])  # the ADC stops 5 % before the edges
+    rec = type("Rec", (), {"blocks": lambda self, topic: [short] if topic == "/raw/adc" else original.blocks(topic)})()
+    got = list(MdfSource(write_mf4(tmp_path / "short.mf4", rec), _mapping(tmp_path)).blocks())
+    assert sum(len(b.codes) for b in got if isinstance(b, AnalogBlock)) == keep
+
+
 def test_truncated_foreign_and_empty_files_are_one_clear_line(tmp_path, original, capfd):
     mapping = _mapping(tmp_path)
     data = write_mf4(tmp_path / "whole.mf4", original).read_bytes()

@@ -470,6 +470,31 @@ def test_the_mappings_chunk_bytes_is_refused_outside_its_range(tmp_path, chunk_b
         list(CsvSource(path, m).blocks())
 
 
+def test_a_time_unit_that_puts_the_samples_beside_the_counters_is_refused(sim, tmp_path, capsys):
+    """Counter columns with pressure rows whose time column is in s, mapped with time_unit = "ms":
+    the rows span 1/1000 of the edges (the crank speed, from the counters alone, is fine); it
+    imported and processed to nothing. Refused, naming both spans and time_unit."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    header = ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"]
+    cols = [np.arange(v.shape[0]) / fs, *v.T, _ticks(rec, "rev").astype(float), _ticks(rec, "deg").astype(float)]
+    path = _write(tmp_path / "ms.csv", header, cols, ",")
+    for unit, rc in (("ms", 2), ("s", 0)):
+        (tmp_path / "m.toml").write_text(_mapping(chans, f'[csv]\ntime_column = "Time [s]"\ntime_unit = "{unit}"\n'))
+        got = main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(tmp_path / "o.mcap"), "-q",
+                    "--overwrite"])
+        err = capsys.readouterr().err
+        assert got == rc, err
+    (tmp_path / "m.toml").write_text(_mapping(chans, '[csv]\ntime_column = "Time [s]"\ntime_unit = "ms"\n'))
+    main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(tmp_path / "o2.mcap"), "-q"])
+    err = capsys.readouterr().err
+    n = v.shape[0]
+    assert f"ms.csv: the analogue samples span 0 .. {n / fs / 1e3:.6g} s, the edges of counters.rev" in err, err
+    assert "times as long, as if the samples' times were in s and read as ms" in err, err
+    assert "check csv.time_unit = 'ms' of the time column 'Time [s]' and the counters' timebase_hz" in err, err
+    assert not (tmp_path / "o2.mcap").exists()
+
+
 def test_a_capture_starting_mid_cycle_is_placed_by_its_trigger_ticks(sim, tmp_path):
     """Free-running counter columns of a capture whose ADC started 417 samples (188 deg) after the
     first index edge: ``[counters] trigger_ticks`` places them, so the pressure lies where it did

@@ -283,7 +283,8 @@ def test_uint16_counters_with_bits_are_unwrapped(base, tmp_path):
     d, arrays, _ = base
     deg16 = (arrays["deg"].astype(np.int64) % 2**16).astype(np.uint16)
     rev = arrays["rev"][:3]
-    tdms = _write_tdms(tmp_path / "u16.tdms", arrays, rev, deg16[:2000], arrays["codes"][:10], dtype=np.uint16)
+    codes = arrays["codes"][:int(0.23 * FS_HZ)]  # over the 2000 edges' 0.22 s (samples and edges agree in span)
+    tdms = _write_tdms(tmp_path / "u16.tdms", arrays, rev, deg16[:2000], codes, dtype=np.uint16)
     m = tmp_path / "u16.toml"
     m.write_text(_counter_map(deg="bits = 16"))  # default trigger: the first 1 ppr edge (32 bits)
     src = TdmsSource(tdms, m)
