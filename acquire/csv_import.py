@@ -54,6 +54,7 @@ from .import_map import (
     cam_metadata,
     check_pressure_samples,
     check_rate,
+    check_spans,
     check_speed,
     counters_metadata,
     glitch_us_of,
@@ -323,13 +324,17 @@ class CsvSource(MappedFileSource):
         span = None  # the streamed analogue rows, row 0 at t = 0, for the counters' span to agree with
         if m.analog_channels and m.counters and self._fs:
             span = (0.0, next(iter(self._whole_columns().values())).shape[0] / self._fs)
-        clock = (f"csv.time_unit = {m.csv.get('time_unit', 's')!r} of the time column {self.time_column!r}"
-                 if self.time_column is not None and "sample_rate_hz" not in m.csv else "csv.sample_rate_hz")
         out = build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), self._read_whole,
                            block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes,
-                           rates_exact=False, analog_span_s=span, clock=lambda: clock)
+                           rates_exact=False, analog_span_s=span, clock=self._clock)
         self._whole = None  # the blocks hold what is needed now
         return out
+
+    def _clock(self) -> str:
+        """Where the analogue rows' time comes from, for the advice of :func:`check_spans`."""
+        if self.time_column is not None and "sample_rate_hz" not in self.map.csv:
+            return f"csv.time_unit = {self.map.csv.get('time_unit', 's')!r} of the time column {self.time_column!r}"
+        return "csv.sample_rate_hz"
 
     # -- the streamed part: analogue samples of the imported file ------------------------
     def _main_stream(self) -> Iterator:
@@ -351,6 +356,9 @@ class CsvSource(MappedFileSource):
             yield from analog.feed(d, first_line)
         if rows == 0:
             raise SourceError(f"{self.path}: the file holds no data rows")
+        # the edge lists' times, read by the same time_unit (their files' too), must span the rows'
+        check_spans({f"edges.{n}": e.edges for n, e in self.edge_lists.items()}, (0.0, rows / self._fs),
+                    str(self.path), lambda: f"{self._clock()} and the edge files' time columns")
         yield from analog.flush()
 
 

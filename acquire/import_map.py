@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -561,7 +561,9 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
                               f"({', '.join(str(c.shape[0]) for c in cols)} samples); export the channels over the "
                               "same time")
         analog_span_s = (0.0, cols[0].shape[0] / float(fs))
-    check_spans(trains, analog_span_s, origin, clock)
+    check_spans({f"counters.{tr.role}": tr.t_s for tr in trains}, analog_span_s, origin,
+                lambda: f"{clock() if clock is not None else 'the analogue sample rate'} and the counters' "
+                        "timebase_hz")
     if m.analog_channels:
         codes = np.ascontiguousarray(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
         per = max(1, int(round(block_s * fs)))
@@ -926,21 +928,19 @@ def check_rate(stated_hz: float, own_hz: float | None, stated: str, own: str, *,
         raise SourceError(why)
 
 
-def check_spans(trains: Sequence[PlacedTrain], analog_span_s: tuple[float, float] | None, origin: str,
+def check_spans(edges: dict[str, np.ndarray], analog_span_s: tuple[float, float] | None, origin: str,
                 clock: Callable[[], str] | None = None) -> None:
-    """Refuse counter trains and ADC samples (spanning ``analog_span_s``, s) of one import whose
-    time spans disagree (:func:`~crankpress.plausibility.span_problem`): the samples' time axis in
-    the wrong unit or at the wrong rate. Nothing to check without either. :class:`SourceError`
-    naming ``origin``, both spans and ``clock()`` (default: the sample rate and the counters'
-    ``timebase_hz``)."""
-    trains = [tr for tr in trains if tr.t_s.size]
-    if not trains or analog_span_s is None:
+    """Refuse edges (``edges``: name -> times, s since the trigger: counter trains, edge lists)
+    and ADC samples (spanning ``analog_span_s``, s) of one import whose time spans disagree
+    (:func:`~crankpress.plausibility.span_problem`): the samples' time axis in the wrong unit or
+    at the wrong rate. Nothing to check without either. :class:`SourceError` naming ``origin``,
+    both spans and ``clock()`` (default: the analogue sample rate)."""
+    edges = {name: t for name, t in edges.items() if t.size}
+    if not edges or analog_span_s is None:
         return
-    edges_s = (min(float(tr.t_s[0]) for tr in trains), max(float(tr.t_s[-1]) for tr in trains))
-    names = ", ".join(f"counters.{tr.role}" for tr in trains)
+    edges_s = (min(float(t[0]) for t in edges.values()), max(float(t[-1]) for t in edges.values()))
     hint = clock() if clock is not None else "the analogue sample rate"
-    why = span_problem(edges_s, analog_span_s, f"the edges of {names}", "the analogue samples",
-                       f"{hint} and the counters' timebase_hz")
+    why = span_problem(edges_s, analog_span_s, f"the edges of {', '.join(edges)}", "the analogue samples", hint)
     if why is not None:
         raise SourceError(f"{origin}: {why}")
 

@@ -241,7 +241,7 @@ def span_problem(edges_s: tuple[float, float], samples_s: tuple[float, float], e
             guess = f", as if the samples' times were in s and read as {unit}"
         if guess:
             break
-    return (f"{samples} span {s0:.6g} .. {s1:.6g} s, {edges} {e0:.6g} .. {e1:.6g} s (on their timebase): "
+    return (f"{samples} span {s0:.6g} .. {s1:.6g} s, {edges} {e0:.6g} .. {e1:.6g} s: "
             f"{ratio:.4g} times as long{guess}; the samples and edges of one recording overlap for most of their "
             f"span, these for {overlap:.3g} s (less than {SPAN_OVERLAP_MIN:.0%} of the longer): check {clock}")
 

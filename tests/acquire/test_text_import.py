@@ -495,6 +495,35 @@ def test_a_time_unit_that_puts_the_samples_beside_the_counters_is_refused(sim, t
     assert not (tmp_path / "o2.mcap").exists()
 
 
+def test_an_edge_list_beside_pressure_rows_in_another_time_unit_is_refused(sim, tmp_path, capsys):
+    """A logic analyser's edge list of the encoder (in s) beside a pressure export whose time column
+    is in ms, one time_unit for both: the pressure rows spanned 1000 times the edges and imported
+    without a word (the crank speed comes from the edges alone). Refused naming both spans."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    trig = int(_ticks(rec, "rev")[0])
+    t_edges = {r: np.mod(_ticks(rec, r).astype(np.int64) - trig, 2**32) / 80e6 for r in ("rev", "deg")}
+    for r in ("rev", "deg"):
+        rows = _edge_list([t_edges[r]], t_edges["deg"][-1] + 1e-3)
+        (tmp_path / f"{r}.csv").write_text("Time [s],ch\n" + "".join(f"{x[0]:.9f},{x[1]}\n" for x in rows))
+    header = ["Time [s]", *[NAMES[c.name] for c in chans]]
+    t = np.arange(v.shape[0]) / fs
+    edges = ('[edges.rev]\ncolumn = "ch"\nkind = "encoder"\nfile = "rev.csv"\n'
+             '[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n')
+    m = _mapping(chans, '[csv]\ntime_column = "Time [s]"\n' + edges).split("[counters.rev]")[0]
+    (tmp_path / "m.toml").write_text(m)
+    for scale, rc in ((1.0, 0), (1e3, 2)):  # the pressure's time column in s, then in ms
+        path = _write(tmp_path / "p.csv", header, [t * scale, *v.T], ",")
+        out = tmp_path / f"o{rc}.mcap"
+        assert main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == rc
+        assert out.exists() == (rc == 0)
+    err = capsys.readouterr().err
+    assert f"p.csv: the analogue samples span 0 .. {v.shape[0] / fs * 1e3:.6g} s, the edges of edges.rev, edges.deg" \
+        in err, err
+    assert "times as long, as if the samples' times were in ms and read as s" in err, err
+    assert "check csv.time_unit = 's' of the time column 'Time [s]' and the edge files' time columns" in err, err
+
+
 def test_a_capture_starting_mid_cycle_is_placed_by_its_trigger_ticks(sim, tmp_path):
     """Free-running counter columns of a capture whose ADC started 417 samples (188 deg) after the
     first index edge: ``[counters] trigger_ticks`` places them, so the pressure lies where it did
