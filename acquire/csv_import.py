@@ -521,7 +521,7 @@ class _EdgeList:
     """
 
     def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
-        from .sampled_edges import drop_glitches, find_gaps
+        from .sampled_edges import close_edges, drop_glitches, find_gaps
 
         self.name, self.t, self.block_s = name, table, src.block_s
         where = f"edges.{name}"
@@ -546,6 +546,12 @@ class _EdgeList:
             self.falling = bool(table.get("falling", False))
         self.edges = falling if self.falling else rising
         self.meta["edge"] = "falling" if self.falling else "rising"
+        self.close_s = self.edges[:0]  # double edges kept, of an unfiltered encoder train
+        if self.kind == "encoder" and self.glitch_us == 0:
+            self.close_s, note = close_edges(self.edges, where)
+            self.meta["close_edges"] = int(self.close_s.size)
+            if note:
+                self.notes.append(note)
         self.wheel: Wheel | None = None
         self.gap = np.zeros(self.edges.size, np.uint8)
         if self.kind == "teeth":
@@ -606,13 +612,14 @@ class _EdgeList:
 
     def blocks(self) -> Iterator:
         """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
-        from .sampled_edges import counter_block, tooth_block
+        from .sampled_edges import counter_block, double_edge_markers, tooth_block
 
         edges = self.edges
         topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
         out: list = [Marker(float(g), "glitch", f"edges.{self.name}: transitions narrower than "
                             f"{self.glitch_us:g} us dropped", topic, {"glitch_us": f"{self.glitch_us:g}"})
                      for g in self.glitch_s]
+        out += double_edge_markers(self.close_s, f"edges.{self.name}", topic)
         if edges.size:
             k = np.floor(edges / self.block_s).astype(np.int64)
             starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])

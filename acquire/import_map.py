@@ -525,7 +525,14 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         ``clock()`` says where the analogue samples' time comes from (the unit of a time master),
         for the advice of :func:`check_spans`.
     """
-    from .sampled_edges import counter_block, find_gaps, merge_split_teeth, tooth_block
+    from .sampled_edges import (
+        close_edges,
+        counter_block,
+        double_edge_markers,
+        find_gaps,
+        merge_split_teeth,
+        tooth_block,
+    )
 
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
     trains = place_counters(m, read, origin=origin).trains
@@ -588,6 +595,11 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         if width_us > 0 and notes is not None:
             notes.append(f"sampled.{name}: {glitches.size} glitches dropped (pulses or double edges narrower "
                          f"than glitch_us = {width_us:g} us)")
+        if kind == "encoder" and width_us == 0:  # unfiltered: its double edges flagged, kept
+            close, note = close_edges(edges, f"sampled.{name}")
+            out.extend(double_edge_markers(close, f"sampled.{name}", topic))
+            if note and notes is not None:
+                notes.append(note)
         if kind == "teeth" and t.get("merge_split_teeth", True):
             edges, _ = merge_split_teeth(edges)
         wheel = _wheel_of(origin, name, t, edges) if kind == "teeth" else None

@@ -24,18 +24,20 @@ recording can be processed in chunks with the same result as in one piece.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..recording.blocks import CounterBlock, CounterKind, ToothBlock
+from ..recording.blocks import CounterBlock, CounterKind, Marker, ToothBlock
 from ..wheel import Wheel, WheelError
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
            "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth", "drop_glitches", "transitions",
-           "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US"]
+           "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US",
+           "close_edges", "double_edge_markers"]
 
 #: The highest crank speed a recorded engine is taken to reach, rpm, and the most teeth a crank
 #: wheel has: together the shortest plausible tooth period, 60 / (20000 * 60) s = 50 us.
@@ -569,6 +571,34 @@ def transitions(rising_s: ArrayLike, falling_s: ArrayLike) -> tuple[np.ndarray, 
     t = np.concatenate([r, f])
     order = np.argsort(t, kind="stable")
     return t[order], np.concatenate([np.ones(r.size, bool), np.zeros(f.size, bool)])[order]
+
+
+def close_edges(edges_s: ArrayLike, where: str) -> tuple[np.ndarray, str]:
+    """Edges of an unfiltered encoder train (``glitch_us`` not stated) that follow the one before
+    within :data:`GLITCH_FRACTION` of the median period: double edges, kept, but each a revolution
+    of one mark too many that processing excludes. Returns their times and a note (empty without
+    any) saying how many and the ``glitch_us`` that drops them (below that fraction of the period)."""
+    e = np.asarray(edges_s, dtype=np.float64)
+    if e.size < 3:
+        return e[:0], ""
+    dt = np.diff(e)
+    med = float(np.median(dt))
+    close = np.flatnonzero(dt < GLITCH_FRACTION * med) + 1
+    if not close.size:
+        return e[:0], ""
+    width_us = GLITCH_FRACTION * med * 1e6
+    unit = 10.0 ** math.floor(math.log10(width_us))
+    suggest = math.floor(width_us / unit) * unit  # one digit, rounded down: below the fraction
+    return e[close], (f"{where}: {close.size} edges follow the one before within {GLITCH_FRACTION:g} of the median "
+                      f"period ({med * 1e6:.3g} us; the closest {dt[close - 1].min() * 1e6:.3g} us after): double "
+                      f"edges? kept (an encoder train is filtered only with a stated glitch_us), each excludes its "
+                      f"revolution; set glitch_us = {suggest:g} in [{where}] to drop them")
+
+
+def double_edge_markers(times_s: np.ndarray, where: str, topic: str) -> list:
+    """A ``double_edge`` Marker in ``/events`` per edge :func:`close_edges` found (kept, flagged)."""
+    return [Marker(float(t), "double_edge", f"{where}: an edge within {GLITCH_FRACTION:g} of the median period "
+                   "after the one before, kept (no glitch_us stated)", topic, {}) for t in times_s]
 
 
 def drop_glitches(t_s: ArrayLike, level: ArrayLike, width_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -50,6 +50,11 @@ EXCLUSION_ADVICE = {
     RecordingKind.CAN_FRAMES: "for a CAN tooth stream, check the device's fault flags and the frames lost or "
                               "repeated (crankpress info, /events) and the wheel it reports",
 }
+#: The same for an encoder whose trains came from edge lists (``csv.edges.<name>.kind = "encoder"``):
+#: they are filtered only with a stated ``glitch_us``, so a double edge excludes its revolution.
+ENCODER_EDGE_LIST_ADVICE = ("for an encoder edge list, state glitch_us in its [edges.<name>] table (without it "
+                            "double edges are kept, one mark too many: the import counts them, "
+                            "csv.edges.<name>.close_edges)")
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
@@ -129,7 +134,11 @@ def no_usable_result(s: ProcessSummary) -> str | None:
 
 
 def exclusion_advice(info: RecordingInfo) -> str:
-    """What to change when revolutions of ``info``'s recording are excluded (empty for an encoder)."""
+    """What to change when revolutions of ``info``'s recording are excluded (empty for an encoder
+    of counters or sampled signals)."""
+    if info.kind is RecordingKind.ENCODER:
+        edges = ((info.metadata.get("csv") or {}).get("edges") or {}).values()
+        return ENCODER_EDGE_LIST_ADVICE if any(e.get("kind") == "encoder" for e in edges) else ""
     return EXCLUSION_ADVICE.get(info.kind, "") if info.kind is not None else ""
 
 

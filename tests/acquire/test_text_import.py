@@ -13,6 +13,7 @@ from crankpress.acquire.sources import SourceError
 from crankpress.acquire.text_table import TextTable
 from crankpress.cli import main
 from crankpress.process.dataset import load_cycles
+from crankpress.recording.blocks import Marker
 from crankpress.recording.reader import open_recording
 
 CFG = SimConfig().replace(engine={"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
@@ -393,6 +394,51 @@ def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
     rel = np.abs(wb / wa - 1)
     print(f"edge list: crank speed max relative difference {rel.max():.2e}")
     assert rel.max() < 2e-4 and rel.max() > 0, rel.max()
+
+
+def test_double_edges_of_an_encoder_edge_list_are_counted_and_flagged(sim, tmp_path):
+    """An encoder edge list (no glitch_us: not filtered) with a double edge 3 us after every 500th
+    360 ppr mark: it imported without a word and process excluded every revolution but said only
+    "361 marks instead of 360". Now the import counts them (note, csv.edges.deg.close_edges, a
+    double_edge marker each, at the extra edge) and says which glitch_us drops them; process's
+    advice names glitch_us. With it the edges are those of the clean list."""
+    from crankpress.process.offline import ENCODER_EDGE_LIST_ADVICE, exclusion_advice
+    from crankpress.recording.info import RecordingInfo
+
+    d, rec = sim
+    trig = int(_ticks(rec, "rev")[0])
+    t = {r: np.mod(_ticks(rec, r).astype(np.int64) - trig, 2**32) / 80e6 for r in ("rev", "deg")}
+    extra = t["deg"][499::500] + 3e-6  # 11 of the 5760 marks of 8 cycles at 1500 rpm
+    for name, e in (("rev", t["rev"]), ("deg", np.sort(np.concatenate([t["deg"], extra])))):
+        rows = _edge_list([e], t["deg"][-1] + 1e-3)  # the double edge: high again 3 us after the mark
+        (tmp_path / f"{name}.csv").write_text("t,ch\n" + "".join(f"{x[0]:.9f},{x[1]}\n" for x in rows))
+    for glitch in ("", "glitch_us = 10\n"):
+        (tmp_path / "m.toml").write_text(
+            '[csv]\ntime_column = "t"\n'
+            f'[edges.rev]\ncolumn = "ch"\nkind = "encoder"\n{glitch}'
+            f'[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n{glitch}')
+        src = CsvSource(tmp_path / "rev.csv", tmp_path / "m.toml")
+        blocks = list(src.blocks())
+        meta = src.metadata()["csv"]["edges"]["deg"]
+        marks = [b for b in blocks if isinstance(b, Marker) and b.kind == "double_edge"]
+        deg = _cat([b for b in blocks if getattr(b, "channel", "") == "deg"], "ticks")
+        if not glitch:
+            assert meta["close_edges"] == extra.size == len(marks) == 11
+            np.testing.assert_allclose([m.time_s for m in marks], extra, atol=1e-9)
+            assert deg.size == t["deg"].size + extra.size  # kept
+            note = next(n for n in src.notes() if n.startswith("edges.deg: "))
+            assert "11 edges follow the one before within 0.2 of the median period (111 us; the closest 3 us" in note
+            assert note.endswith("set glitch_us = 20 in [edges.deg] to drop them"), note  # 0.2 x 111 us, down
+            assert not any(n.startswith("edges.rev: ") and "double" in n for n in src.notes())
+        else:
+            assert "close_edges" not in meta and meta["glitches_dropped"] == 11 and not marks
+            assert deg.size == t["deg"].size
+    out = tmp_path / "e.mcap"
+    (tmp_path / "m.toml").write_text('[csv]\ntime_column = "t"\n[edges.rev]\ncolumn = "ch"\nkind = "encoder"\n'
+                                     '[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n')
+    assert main(["import", str(tmp_path / "rev.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+    assert exclusion_advice(RecordingInfo.from_recording(open_recording(out))) == ENCODER_EDGE_LIST_ADVICE
+    assert exclusion_advice(RecordingInfo.from_recording(rec)) == ""  # counters: nothing to state
 
 
 def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
