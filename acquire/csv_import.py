@@ -54,6 +54,7 @@ from .import_map import (
     cam_metadata,
     check_pressure_samples,
     check_rate,
+    check_spans,
     check_speed,
     counters_metadata,
     glitch_us_of,
@@ -320,11 +321,20 @@ class CsvSource(MappedFileSource):
         m = self.map
         if not (m.counters or m.sampled):
             return []
+        span = None  # the streamed analogue rows, row 0 at t = 0, for the counters' span to agree with
+        if m.analog_channels and m.counters and self._fs:
+            span = (0.0, next(iter(self._whole_columns().values())).shape[0] / self._fs)
         out = build_blocks(dataclasses.replace(m, analog_channels={}, edges={}), self._read_whole,
                            block_s=self.block_s, origin=str(self.path), notes=self._sampled_notes,
-                           rates_exact=False)
+                           rates_exact=False, analog_span_s=span, clock=self._clock)
         self._whole = None  # the blocks hold what is needed now
         return out
+
+    def _clock(self) -> str:
+        """Where the analogue rows' time comes from, for the advice of :func:`check_spans`."""
+        if self.time_column is not None and "sample_rate_hz" not in self.map.csv:
+            return f"csv.time_unit = {self.map.csv.get('time_unit', 's')!r} of the time column {self.time_column!r}"
+        return "csv.sample_rate_hz"
 
     # -- the streamed part: analogue samples of the imported file ------------------------
     def _main_stream(self) -> Iterator:
@@ -346,6 +356,9 @@ class CsvSource(MappedFileSource):
             yield from analog.feed(d, first_line)
         if rows == 0:
             raise SourceError(f"{self.path}: the file holds no data rows")
+        # the edge lists' times, read by the same time_unit (their files' too), must span the rows'
+        check_spans({f"edges.{n}": e.edges for n, e in self.edge_lists.items()}, (0.0, rows / self._fs),
+                    str(self.path), lambda: f"{self._clock()} and the edge files' time columns")
         yield from analog.flush()
 
 
@@ -508,7 +521,7 @@ class _EdgeList:
     """
 
     def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
-        from .sampled_edges import drop_glitches, find_gaps
+        from .sampled_edges import close_edges, drop_glitches, find_gaps
 
         self.name, self.t, self.block_s = name, table, src.block_s
         where = f"edges.{name}"
@@ -533,6 +546,12 @@ class _EdgeList:
             self.falling = bool(table.get("falling", False))
         self.edges = falling if self.falling else rising
         self.meta["edge"] = "falling" if self.falling else "rising"
+        self.close_s = self.edges[:0]  # double edges kept, of an unfiltered encoder train
+        if self.kind == "encoder" and self.glitch_us == 0:
+            self.close_s, note = close_edges(self.edges, where)
+            self.meta["close_edges"] = int(self.close_s.size)
+            if note:
+                self.notes.append(note)
         self.wheel: Wheel | None = None
         self.gap = np.zeros(self.edges.size, np.uint8)
         if self.kind == "teeth":
@@ -593,13 +612,14 @@ class _EdgeList:
 
     def blocks(self) -> Iterator:
         """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
-        from .sampled_edges import counter_block, tooth_block
+        from .sampled_edges import counter_block, double_edge_markers, tooth_block
 
         edges = self.edges
         topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
         out: list = [Marker(float(g), "glitch", f"edges.{self.name}: transitions narrower than "
                             f"{self.glitch_us:g} us dropped", topic, {"glitch_us": f"{self.glitch_us:g}"})
                      for g in self.glitch_s]
+        out += double_edge_markers(self.close_s, f"edges.{self.name}", topic)
         if edges.size:
             k = np.floor(edges / self.block_s).astype(np.int64)
             starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])

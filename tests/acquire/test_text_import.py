@@ -13,6 +13,7 @@ from crankpress.acquire.sources import SourceError
 from crankpress.acquire.text_table import TextTable
 from crankpress.cli import main
 from crankpress.process.dataset import load_cycles
+from crankpress.recording.blocks import Marker
 from crankpress.recording.reader import open_recording
 
 CFG = SimConfig().replace(engine={"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5},
@@ -395,6 +396,51 @@ def test_logic_analyser_edge_list_gives_the_counter_kinematics(sim, tmp_path):
     assert rel.max() < 2e-4 and rel.max() > 0, rel.max()
 
 
+def test_double_edges_of_an_encoder_edge_list_are_counted_and_flagged(sim, tmp_path):
+    """An encoder edge list (no glitch_us: not filtered) with a double edge 3 us after every 500th
+    360 ppr mark: it imported without a word and process excluded every revolution but said only
+    "361 marks instead of 360". Now the import counts them (note, csv.edges.deg.close_edges, a
+    double_edge marker each, at the extra edge) and says which glitch_us drops them; process's
+    advice names glitch_us. With it the edges are those of the clean list."""
+    from crankpress.process.offline import ENCODER_EDGE_LIST_ADVICE, exclusion_advice
+    from crankpress.recording.info import RecordingInfo
+
+    d, rec = sim
+    trig = int(_ticks(rec, "rev")[0])
+    t = {r: np.mod(_ticks(rec, r).astype(np.int64) - trig, 2**32) / 80e6 for r in ("rev", "deg")}
+    extra = t["deg"][499::500] + 3e-6  # 11 of the 5760 marks of 8 cycles at 1500 rpm
+    for name, e in (("rev", t["rev"]), ("deg", np.sort(np.concatenate([t["deg"], extra])))):
+        rows = _edge_list([e], t["deg"][-1] + 1e-3)  # the double edge: high again 3 us after the mark
+        (tmp_path / f"{name}.csv").write_text("t,ch\n" + "".join(f"{x[0]:.9f},{x[1]}\n" for x in rows))
+    for glitch in ("", "glitch_us = 10\n"):
+        (tmp_path / "m.toml").write_text(
+            '[csv]\ntime_column = "t"\n'
+            f'[edges.rev]\ncolumn = "ch"\nkind = "encoder"\n{glitch}'
+            f'[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n{glitch}')
+        src = CsvSource(tmp_path / "rev.csv", tmp_path / "m.toml")
+        blocks = list(src.blocks())
+        meta = src.metadata()["csv"]["edges"]["deg"]
+        marks = [b for b in blocks if isinstance(b, Marker) and b.kind == "double_edge"]
+        deg = _cat([b for b in blocks if getattr(b, "channel", "") == "deg"], "ticks")
+        if not glitch:
+            assert meta["close_edges"] == extra.size == len(marks) == 11
+            np.testing.assert_allclose([m.time_s for m in marks], extra, atol=1e-9)
+            assert deg.size == t["deg"].size + extra.size  # kept
+            note = next(n for n in src.notes() if n.startswith("edges.deg: "))
+            assert "11 edges follow the one before within 0.2 of the median period (111 us; the closest 3 us" in note
+            assert note.endswith("set glitch_us = 20 in [edges.deg] to drop them"), note  # 0.2 x 111 us, down
+            assert not any(n.startswith("edges.rev: ") and "double" in n for n in src.notes())
+        else:
+            assert "close_edges" not in meta and meta["glitches_dropped"] == 11 and not marks
+            assert deg.size == t["deg"].size
+    out = tmp_path / "e.mcap"
+    (tmp_path / "m.toml").write_text('[csv]\ntime_column = "t"\n[edges.rev]\ncolumn = "ch"\nkind = "encoder"\n'
+                                     '[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n')
+    assert main(["import", str(tmp_path / "rev.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+    assert exclusion_advice(RecordingInfo.from_recording(open_recording(out))) == ENCODER_EDGE_LIST_ADVICE
+    assert exclusion_advice(RecordingInfo.from_recording(rec)) == ""  # counters: nothing to state
+
+
 def test_tooth_edges_of_a_60_2_wheel_edge_list(tmp_path):
     rpm = 2400.0
     pitch_s = 60.0 / rpm / 60  # 6 deg
@@ -468,6 +514,60 @@ def test_the_mappings_chunk_bytes_is_refused_outside_its_range(tmp_path, chunk_b
     with pytest.raises(SourceError, match=rf"mapping: csv\.chunk_bytes = {chunk_bytes!r}; it must be a whole number "
                                           r"of bytes from 4096 to 67108864"):
         list(CsvSource(path, m).blocks())
+
+
+def test_a_time_unit_that_puts_the_samples_beside_the_counters_is_refused(sim, tmp_path, capsys):
+    """Counter columns with pressure rows whose time column is in s, mapped with time_unit = "ms":
+    the rows span 1/1000 of the edges (the crank speed, from the counters alone, is fine); it
+    imported and processed to nothing. Refused, naming both spans and time_unit."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    header = ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"]
+    cols = [np.arange(v.shape[0]) / fs, *v.T, _ticks(rec, "rev").astype(float), _ticks(rec, "deg").astype(float)]
+    path = _write(tmp_path / "ms.csv", header, cols, ",")
+    for unit, rc in (("ms", 2), ("s", 0)):
+        (tmp_path / "m.toml").write_text(_mapping(chans, f'[csv]\ntime_column = "Time [s]"\ntime_unit = "{unit}"\n'))
+        got = main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(tmp_path / "o.mcap"), "-q",
+                    "--overwrite"])
+        err = capsys.readouterr().err
+        assert got == rc, err
+    (tmp_path / "m.toml").write_text(_mapping(chans, '[csv]\ntime_column = "Time [s]"\ntime_unit = "ms"\n'))
+    main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(tmp_path / "o2.mcap"), "-q"])
+    err = capsys.readouterr().err
+    n = v.shape[0]
+    assert f"ms.csv: the analogue samples span 0 .. {n / fs / 1e3:.6g} s, the edges of counters.rev" in err, err
+    assert "times as long, as if the samples' times were in s and read as ms" in err, err
+    assert "check csv.time_unit = 'ms' of the time column 'Time [s]' and the counters' timebase_hz" in err, err
+    assert not (tmp_path / "o2.mcap").exists()
+
+
+def test_an_edge_list_beside_pressure_rows_in_another_time_unit_is_refused(sim, tmp_path, capsys):
+    """A logic analyser's edge list of the encoder (in s) beside a pressure export whose time column
+    is in ms, one time_unit for both: the pressure rows spanned 1000 times the edges and imported
+    without a word (the crank speed comes from the edges alone). Refused naming both spans."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    trig = int(_ticks(rec, "rev")[0])
+    t_edges = {r: np.mod(_ticks(rec, r).astype(np.int64) - trig, 2**32) / 80e6 for r in ("rev", "deg")}
+    for r in ("rev", "deg"):
+        rows = _edge_list([t_edges[r]], t_edges["deg"][-1] + 1e-3)
+        (tmp_path / f"{r}.csv").write_text("Time [s],ch\n" + "".join(f"{x[0]:.9f},{x[1]}\n" for x in rows))
+    header = ["Time [s]", *[NAMES[c.name] for c in chans]]
+    t = np.arange(v.shape[0]) / fs
+    edges = ('[edges.rev]\ncolumn = "ch"\nkind = "encoder"\nfile = "rev.csv"\n'
+             '[edges.deg]\ncolumn = "ch"\nkind = "encoder"\nfile = "deg.csv"\n')
+    m = _mapping(chans, '[csv]\ntime_column = "Time [s]"\n' + edges).split("[counters.rev]")[0]
+    (tmp_path / "m.toml").write_text(m)
+    for scale, rc in ((1.0, 0), (1e3, 2)):  # the pressure's time column in s, then in ms
+        path = _write(tmp_path / "p.csv", header, [t * scale, *v.T], ",")
+        out = tmp_path / f"o{rc}.mcap"
+        assert main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == rc
+        assert out.exists() == (rc == 0)
+    err = capsys.readouterr().err
+    assert f"p.csv: the analogue samples span 0 .. {v.shape[0] / fs * 1e3:.6g} s, the edges of edges.rev, edges.deg" \
+        in err, err
+    assert "times as long, as if the samples' times were in ms and read as s" in err, err
+    assert "check csv.time_unit = 's' of the time column 'Time [s]' and the edge files' time columns" in err, err
 
 
 def test_a_capture_starting_mid_cycle_is_placed_by_its_trigger_ticks(sim, tmp_path):
