@@ -357,6 +357,7 @@ class CsvSource(MappedFileSource):
         if rows == 0:
             raise SourceError(f"{self.path}: the file holds no data rows")
         # the edge lists' times, read by the same time_unit (their files' too), must span the rows'
+        assert self._fs is not None  # set by __init__ for rows to stream
         check_spans({f"edges.{n}": e.edges for n, e in self.edge_lists.items()}, (0.0, rows / self._fs),
                     str(self.path), lambda: f"{self._clock()} and the edge files' time columns")
         yield from analog.flush()

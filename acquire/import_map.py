@@ -567,15 +567,16 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
             raise SourceError(f"{origin}: analog channels differ in length "
                               f"({', '.join(str(c.shape[0]) for c in cols)} samples); export the channels over the "
                               "same time")
-        analog_span_s = (0.0, cols[0].shape[0] / float(fs))
+        analog_fs = float(fs)
+        analog_span_s = (0.0, cols[0].shape[0] / analog_fs)
     check_spans({f"counters.{tr.role}": tr.t_s for tr in trains}, analog_span_s, origin,
                 lambda: f"{clock() if clock is not None else 'the analogue sample rate'} and the counters' "
                         "timebase_hz")
     if m.analog_channels:
         codes = np.ascontiguousarray(np.stack(cols, axis=1).astype(np.result_type(*cols), copy=False))
-        per = max(1, int(round(block_s * fs)))
+        per = max(1, int(round(block_s * analog_fs)))
         for a in range(0, codes.shape[0], per):
-            out.append(AnalogBlock(tuple(chans), float(fs), a, codes[a:a + per].copy(), a / fs))
+            out.append(AnalogBlock(tuple(chans), analog_fs, a, codes[a:a + per].copy(), a / analog_fs))
     for name, t in m.sampled.items():
         v, props, fs = read(f"sampled.{name}", t)
         if v.dtype.kind not in "uif":
