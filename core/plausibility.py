@@ -205,13 +205,15 @@ def rate_problem(stated_hz: float, own_hz: float, stated: str, own: str,
 
 
 #: Least share of the longer of two time spans that the other must overlap, for counter edges
-#: and ADC samples of one import (one recording, one capture). Both run over the capture: their
-#: ends differ by the arming of the cards (counters free-running from tens of ms before the
-#: trigger, a train that stops before the last samples), a few per cent of a file's length, a
-#: few tens of per cent on a capture of 0.2 s. Samples on a time axis in the wrong unit (an MDF
-#: time master marked s holding ms, a CSV ``time_unit`` of ms for a column in s) span 1000 times
-#: the edges (or 1/1000), an overlap of 0.1 %; a sample rate wrong by more than 2x falls below too.
-SPAN_OVERLAP_MIN = 0.5
+#: and ADC samples of one import (one recording). Both usually run over the capture: their ends
+#: differ by the arming of the cards (counters free-running from tens of ms before the trigger, a
+#: train that stops before the last samples), a few per cent of a file's length, a few tens of
+#: per cent on a capture of 0.2 s; but an edge list kept for a whole run beside a pressure capture
+#: of a few seconds of it is a recording too (10 s of 60 s: 17 %). Samples on a time axis in the
+#: wrong unit (an MDF time master marked s holding ms, a CSV ``time_unit`` of ms for a column in s)
+#: span 1000 times the edges (or 1/1000), an overlap of 0.1 %, and one of minutes read as s 1/60:
+#: 5 % lies between.
+SPAN_OVERLAP_MIN = 0.05
 
 #: Time units a span ratio is recognised as, for the hint (factor of the analogue span over the edges').
 _SPAN_FACTORS = ((1e3, "ms"), (1e6, "us"), (1e9, "ns"), (60.0, "min"))

@@ -147,8 +147,9 @@ def test_tdms_good_file_imports(bed, capsys):
 
 def test_spans_of_edges_and_samples_at_the_ends_of_a_normal_capture_agree():
     """Counters free-running 30 ms before the trigger, a train that stops before the last samples,
-    a 0.2 s capture whose counters start 40 ms late: one recording. A time axis in ms read as s
-    (1000x), in s read as ms, or a rate wrong by 3x is not."""
+    a 0.2 s capture whose counters start 40 ms late, an edge list of a whole 60 s run beside 10 s of
+    pressure in it: one recording. A time axis in ms read as s (1000x), in s read as ms, or in minutes
+    read as s (1/60) is not."""
     assert span_problem((-0.03, 1.2), (0.0, 1.15), "e", "s", "c") is None
     assert span_problem((0.0, 1.1), (0.0, 1.2), "e", "s", "c") is None
     assert span_problem((0.04, 0.2), (0.0, 0.2), "e", "s", "c") is None
@@ -158,7 +159,8 @@ def test_spans_of_edges_and_samples_at_the_ends_of_a_normal_capture_agree():
     assert why.endswith("check the master's unit")
     why = span_problem((0.0, 1.2), (0.0, 0.0012), "e", "s", "c")
     assert why is not None and "in s and read as ms" in why
-    assert span_problem((0.0, 1.2), (0.0, 3.6), "e", "s", "c") is not None
+    assert span_problem((0.0, 60.0), (20.0, 30.0), "e", "s", "c") is None
+    assert span_problem((0.0, 60.0), (0.0, 1.0), "e", "s", "c") is not None
 
 
 def test_tdms_wf_increment_in_ms_is_refused_naming_both_spans(bed, capsys):
