@@ -303,10 +303,19 @@ def _with_properties(text: str, **properties: float) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+def _kind_of(info: RecordingInfo) -> str:
+    """The header's ``kind`` of a recording: ``prediction`` (a ``crankpress predict`` output, which holds
+    the measured ``/derived/merged`` too), its source's kind (``encoder``, ``tooth_wheel`` ...), else
+    ``processed``."""
+    if info.is_prediction:
+        return "prediction"
+    return info.kind.value if info.kind is not None else "processed"
+
+
 def _header_comment(info: RecordingInfo, metadata: dict, src: Path, sha256: str) -> str:
     """The MDF4 HD comment: TX = the metadata as one line of JSON; common_properties the key facts."""
     doc = {"exported_by": f"crankpress {__version__}", "source_file": src.name, "source_sha256": sha256,
-           "kind": info.kind.value if info.kind is not None else "processed", "metadata": metadata}
+           "kind": _kind_of(info), "metadata": metadata}
     root = ET.Element("HDcomment")
     ET.SubElement(root, "TX").text = json.dumps(doc, sort_keys=True, allow_nan=True)
     common = ET.SubElement(root, "common_properties")
@@ -374,10 +383,10 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
     groups = "; ".join(f"{g.acq_name} ({len(g.columns)} channels x {g.samples} sample{'s' * (g.samples != 1)} on "
                        f"{g.master[0]})" for g in ex.groups.values())
     notes = []
-    if info.is_processed:
+    if info.is_processed or info.is_prediction:
         raw = info.provenance.get("source_recording")
-        notes.append(f"a processed file holds no raw data: the raw channels are in its raw recording "
-                     f"{raw or '(not named)'}; export that file for them")
+        notes.append(f"{'a prediction' if info.is_prediction else 'a processed file'} holds no raw data: the raw "
+                     f"channels are in its raw recording {raw or '(not named)'}; export that file for them")
     if truth:
         notes.append(f"the simulator's truth ({', '.join(truth)}) is not exported")
     if ex.lost_edges:
@@ -386,12 +395,13 @@ def export_mdf4(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
     if ex.skipped:
         notes.append("not exported: " + ", ".join(f"{t} ({n} messages)" for t, n in sorted(ex.skipped.items())))
     size_mb = dst.stat().st_size / 1e6
-    if info.is_processed or info.kind is None:
-        prediction = any(t.startswith("/model/") for t in info.topics)
-        kind = "a processed recording" if info.is_processed else "a prediction" if prediction else "a recording"
+    if info.is_prediction:
+        words = "a prediction"
+    elif info.is_processed or info.kind is None:
+        words = "a processed recording" if info.is_processed else "a recording"
     else:
-        kind = f"a raw {info.kind.value.replace('_', '-')} recording"
+        words = f"a raw {info.kind.value.replace('_', '-')} recording"
     return (f"wrote {dst} (MDF {MDF_VERSION}, {size_mb:.1f} MB, in {time.perf_counter() - start:.1f} s) from "
-            f"{src.name} ({kind}): {len(ex.groups)} channel groups: {groups or 'none (no data)'}"
+            f"{src.name} ({words}): {len(ex.groups)} channel groups: {groups or 'none (no data)'}"
             + "".join(f"; {n}" for n in notes) + ".")
 

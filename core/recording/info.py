@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
-           "RAW_PREFIX", "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
+           "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_CYCLES_TOPIC", "OUTSIDE_VALIDITY_KIND", "SOURCE_DURATION_KEY",
+           "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -45,6 +46,13 @@ ENCODER_TOPICS = ("/raw/encoder/rev", "/raw/encoder/deg")
 TOOTH_PREFIX = "/raw/teeth/"
 #: Prefix of every raw topic (what a source acquired: the span of their data is a recording's duration).
 RAW_PREFIX = "/raw/"
+#: Prefix of the topics of a prediction (``crankpress predict``: ``/model/merged``, ``/model/cycles``).
+MODEL_PREFIX = "/model/"
+#: Where a prediction keeps its reconstructed CycleMetrics.
+PREDICTED_CYCLES_TOPIC = "/model/cycles"
+#: The kind of a prediction's Marker (on ``/events``, ``extra["cycle"]`` the engine cycle) of a cycle
+#: outside the model's validity range (docs/model.md, "Where a model is valid").
+OUTSIDE_VALIDITY_KIND = "outside_validity"
 #: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
 #: holds the duration of the raw recording it was derived from, s.
 SOURCE_DURATION_KEY = "source_duration_s"
@@ -335,6 +343,12 @@ class RecordingInfo:
             t.startswith("/derived/") for t in self.topics)
 
     @property
+    def is_prediction(self) -> bool:
+        """Whether it is a ``crankpress predict`` output: ``/model/`` topics (beside the measured
+        ``/derived/merged`` it carries, so it is :attr:`is_processed` too)."""
+        return any(t.startswith(MODEL_PREFIX) for t in self.topics)
+
+    @property
     def sampled_wheel(self) -> bool:
         """Whether the crank signal is a sampled tooth-wheel pickup."""
         return self.kind is RecordingKind.SAMPLED_WHEEL
@@ -421,7 +435,7 @@ def missing_data(path: str | Path, topics: set[str], what: str, topic: str, *,
     a raw recording (process it first), a prediction (``prediction``: what to give instead; it holds
     ``/model/`` topics only), or one processed without cylinder pressure."""
     head = f"{path}: no {what} (no {topic} messages)"
-    if "/model/cycles" in topics:
+    if PREDICTED_CYCLES_TOPIC in topics:
         return f"{head}; it is a `crankpress predict` output: {prediction}"
     if any(t.startswith("/derived/") for t in topics):
         return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "

@@ -299,7 +299,9 @@ def test_a_partly_indicated_engine_names_its_pressure_columns_by_cylinder(tmp_pa
 
 
 def test_a_prediction_exports_its_model_topics_as_model_groups(files, tmp_path):
-    """A file laid out as `crankpress predict` writes it (/model/merged, /model/cycles): groups prefixed `model`."""
+    """A file laid out as `crankpress predict` writes it (/derived/merged, the measured trace, beside /model/merged
+    and /model/cycles): groups prefixed `model`, named a prediction (not a processed recording) in the summary and
+    the header."""
     from dataclasses import replace
 
     from crankpress.recording.recorder import Recorder
@@ -312,12 +314,16 @@ def test_a_prediction_exports_its_model_topics_as_model_groups(files, tmp_path):
     cycles = [replace(m, source="narx", pmax_bar=m.pmax_bar + 1.0) for m in _blocks(d / "der.mcap", "/derived/cycles")]
     with Recorder(tmp_path / "pred.mcap", meta) as out:
         for b in merged:
+            out.write(b, "/derived/merged")
             out.write(b, "/model/merged")
         for m in cycles:
             out.write(m, "/model/cycles")
     summary = export_mdf4(tmp_path / "pred.mcap", tmp_path / "pred.mf4")
     assert "from pred.mcap (a prediction)" in summary and "model merged" in summary
+    assert "a prediction holds no raw data: the raw channels are in its raw recording" in summary
+    assert "processed" not in summary
     with MDF(tmp_path / "pred.mf4") as mdf:
+        assert json.loads(mdf.header.description)["kind"] == "prediction"
         g = _group(mdf, "model cycles cylinder 3")
         assert "source narx" in mdf.groups[g].channel_group.comment
         np.testing.assert_array_equal(mdf.get("pmax_bar", group=g).samples,
