@@ -373,7 +373,9 @@ def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
     """The angle-domain traces of a processed recording in long form: one row per cycle x indicated
     cylinder x crank angle (:data:`TRACE_COLUMNS`), in cycle, cylinder and angle order.
 
-    ``theta_deg`` is the convention-frame crank angle of each sample, ``pressure_bar`` the cylinder's
+    ``theta_deg`` is the crank angle of each sample in the convention frame, continuous over the
+    recording (``720 cycle + theta``, not restarted per cycle: the per-cycle angle is
+    ``theta_deg - 720 cycle``), ``pressure_bar`` the cylinder's
     pegged pressure (``/derived/pressure``), ``omega_rad_s`` and ``alpha_rad_s2`` the crank speed and
     acceleration at that angle (``/derived/kinematics``; the same for every cylinder of a cycle): the
     arrays of :func:`~crankpress.process.dataset.load_cycles` for the cycles it keeps, and also the

@@ -137,6 +137,26 @@ def test_traces_equal_the_cycle_set(files, tmp_path, case, fmt):
     assert checked >= 3 * len(cs.cylinders)
 
 
+@pytest.mark.parametrize("case", ["default", "angle"])
+def test_traces_theta_is_continuous_over_the_recording_as_the_docs_say(files, tmp_path, case):
+    """docs/batch.md: theta_deg is `720 cycle + theta`, not restarted per cycle (the per-cycle angle
+    `theta_deg - 720 cycle`): every cycle spans the same per-cycle window, 720 deg on from the one before."""
+    out = tmp_path / "traces.parquet"
+    assert main(["export", str(files[case]), "--what", "traces", "-o", str(out)]) == 0
+    t = pq.read_table(out).to_pandas()
+    span = t.groupby("cycle").theta_deg.agg(["min", "max"])
+    assert len(span) >= 3
+    np.testing.assert_array_equal(np.diff(span["min"].to_numpy()), 720.0 * np.diff(span.index.to_numpy()))
+    rel = t.theta_deg - 720.0 * t.cycle
+    assert rel.groupby(t.cycle).min().nunique() == 1 and rel.groupby(t.cycle).max().nunique() == 1
+    assert span["min"].iloc[-1] > 720.0 * (len(span) - 1)  # the last cycle's angles are far past one cycle's
+    from helpers.doc_commands import ROOT
+
+    doc = " ".join((ROOT / "docs" / "batch.md").read_text().split())
+    assert "`theta_deg` (the crank angle **continuous over the recording**, `720 cycle + theta`" in doc
+    assert "the per-cycle angle is `theta_deg - 720 cycle`" in doc
+
+
 def _trace_schema() -> pa.Schema:
     from crankpress.process.cycle_table import TRACE_COLUMNS
 
