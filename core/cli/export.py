@@ -11,12 +11,17 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .options import add_command, add_input, add_output, add_overwrite, beside_input, output_or_default
 
-#: ``--format`` choices.
+if TYPE_CHECKING:
+    from ..recording.output import OutputKind
+
+#: ``--format`` choices, and the suffix of each (its OutputKind's: ``.parquet``, ``.csv``, ``.mf4``).
 FORMATS = ("parquet", "csv", "mdf4")
+#: ``--format`` when neither it nor ``-o``'s suffix says.
+DEFAULT_FORMAT = "parquet"
 #: ``--what`` choices of Parquet and CSV, and the default name's tag of each
 #: (``x_processed.mcap`` -> ``x_processed_cycles.parquet``).
 WHAT_TAGS = {"cycles": "_cycles", "traces": "_traces"}
@@ -47,7 +52,10 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     )
     add_input(p, "file", expects="a .mcap recording (processed, for parquet and csv)",
               help="recording (.mcap; processed by `crankpress process` for parquet and csv)")
-    p.add_argument("--format", choices=FORMATS, default="parquet", help="file format (default parquet)")
+    suffixes = [_kind(f).suffix for f in FORMATS]
+    p.add_argument("--format", choices=FORMATS, default=None,
+                   help=f"file format (default: the one -o's suffix names, {', '.join(suffixes[:-1])} or "
+                        f"{suffixes[-1]}; {DEFAULT_FORMAT} without -o); a suffix of another format is refused")
     p.add_argument("--what", choices=tuple(WHAT_TAGS), default=None,
                    help="parquet and csv: the per-cycle table (cycles, the default) or the traces in long form")
     add_input(p, "--prediction", expects="a `crankpress predict` output (.mcap)", default=None, metavar="PRED",
@@ -61,9 +69,40 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     add_overwrite(p)
 
 
+def _kind(fmt: str) -> OutputKind:
+    from ..recording.output import OutputKind
+
+    return {"parquet": OutputKind.PARQUET, "csv": OutputKind.CSV, "mdf4": OutputKind.MDF4}[fmt]
+
+
+def output_format(fmt: str | None, output: Path | None) -> str:
+    """The format ``export`` writes: ``--format`` (``fmt``), else the one ``-o``'s suffix names
+    (:data:`FORMATS` by their OutputKind's suffix), else :data:`DEFAULT_FORMAT` without ``-o``.
+
+    Raises
+    ------
+    ValueError
+        ``-o``'s suffix is another format's than ``--format`` (a Parquet file named ``.csv``), or,
+        without ``--format``, names none of them (says what to name it or to pass).
+    """
+    if output is None:
+        return fmt or DEFAULT_FORMAT
+    named = {_kind(f).suffix: f for f in FORMATS}.get(output.suffix.lower())
+    if fmt is not None and named is not None and named != fmt:
+        raise ValueError(f"-o {output}: --format {fmt} writes {_kind(fmt)}, and its suffix {output.suffix} says "
+                         f"{_kind(named)}; name it {output.with_suffix(_kind(fmt).suffix).name}, or pass --format "
+                         f"{named} (or leave --format out: the suffix gives it)")
+    if fmt is None and named is None:
+        suffixes = [_kind(f).suffix for f in FORMATS]
+        raise ValueError(f"-o {output}: its suffix names no format of export; name a {', '.join(suffixes[:-1])} or "
+                         f"{suffixes[-1]} file, or pass --format {'|'.join(FORMATS)}")
+    return fmt or named  # type: ignore[return-value]
+
+
 def run_export(args: argparse.Namespace) -> int:
     from ..recording.output import OutputKind
 
+    args.format = output_format(args.format, args.output)
     if args.format == "mdf4":
         for flag, value in (("--what", args.what), ("--prediction", args.prediction)):
             if value is not None:
@@ -78,7 +117,7 @@ def run_export(args: argparse.Namespace) -> int:
     if args.prediction is not None and what != "cycles":
         raise ValueError("--prediction: the reconstructed figures join the per-cycle table; leave it out with "
                          "--what traces")
-    kind = OutputKind.PARQUET if args.format == "parquet" else OutputKind.CSV
+    kind = _kind(args.format)
     out = output_or_default(args, args.file, kind, WHAT_TAGS[what])
     from ..recording.output import check_output
 

@@ -233,7 +233,7 @@ def test_refusals(files, tmp_path, capsys):
     assert pq.read_table(out).num_rows == len(cycle_blocks(files["default"]))
     before = files["default"].read_bytes()
     for extra in ([], ["--overwrite"]):
-        assert main(["export", str(files["default"]), "-o", str(files["default"]), *extra]) == 2
+        assert main(["export", str(files["default"]), "--format", "parquet", "-o", str(files["default"]), *extra]) == 2
         assert "is the input" in capsys.readouterr().err
     assert files["default"].read_bytes() == before
     cut, junk = tmp_path / "cut.mcap", tmp_path / "junk.mcap"
@@ -254,6 +254,32 @@ def test_refusals(files, tmp_path, capsys):
     assert main(["export", str(files["default"]), "--what", "traces", "--prediction", str(files["default"]),
                  "-o", str(tmp_path / "y.parquet")]) == 2
     assert "--prediction: the reconstructed figures join the per-cycle table" in capsys.readouterr().err
+
+
+def test_a_suffix_of_another_format_is_refused_and_gives_the_format_without_it(files, tmp_path, capsys):
+    """`--format parquet -o x.csv` wrote Parquet under a .csv name: refused, naming both and what to do; without
+    --format the suffix gives the format; a suffix of no format needs --format."""
+    src = str(files["default"])
+    for fmt, name, said in (("parquet", "x.csv", "name it x.parquet, or pass --format csv"),
+                            ("csv", "x.parquet", "name it x.csv, or pass --format parquet"),
+                            ("mdf4", "x.csv", "name it x.mf4, or pass --format csv"),
+                            ("parquet", "x.MF4", "name it x.parquet, or pass --format mdf4")):
+        assert main(["export", src, "--format", fmt, "-o", str(tmp_path / name)]) == 2
+        assert f"-o {tmp_path / name}: --format {fmt} writes " in (err := capsys.readouterr().err) and said in err
+    assert main(["export", src, "-o", str(tmp_path / "z.dat")]) == 2
+    assert "its suffix names no format of export; name a .parquet, .csv or .mf4 file, or pass --format" in \
+        capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written
+    n = len(cycle_blocks(files["default"]))
+    assert main(["export", src, "-o", str(tmp_path / "c.csv")]) == 0  # the suffix gives the format
+    assert (tmp_path / "c.csv").read_bytes()[:12] == b'"recording",'
+    assert pcsv.read_csv(tmp_path / "c.csv").num_rows == n
+    assert main(["export", src, "-o", str(tmp_path / "c.parquet")]) == 0
+    assert pq.read_table(tmp_path / "c.parquet").num_rows == n
+    assert main(["export", src, "-o", str(tmp_path / "c.mf4")]) == 0
+    assert (tmp_path / "c.mf4").read_bytes()[:3] == b"MDF"
+    assert main(["export", src, "--format", "csv", "-o", str(tmp_path / "c.txt")]) == 0  # no format's suffix
+    assert pcsv.read_csv(tmp_path / "c.txt").num_rows == n
 
 
 def test_the_parser_imports_no_pyarrow_or_pandas():
