@@ -33,7 +33,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
-from ..recording.info import missing_data
+from ..recording.info import PREDICTED_CYCLES_TOPIC, missing_data
 
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
            "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures", "recording_key",
@@ -45,9 +45,9 @@ __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOP
 TABLE_VERSION = 1
 #: The schema metadata key of :data:`TABLE_VERSION`.
 VERSION_KEY = b"crankpress.cycle_table_version"
-#: Where a derived recording keeps its CycleMetrics, and where a prediction keeps the reconstruction's.
+#: Where a derived recording keeps its CycleMetrics (a prediction keeps the reconstruction's on
+#: :data:`~crankpress.recording.info.PREDICTED_CYCLES_TOPIC`).
 CYCLES_TOPIC = "/derived/cycles"
-PREDICTED_CYCLES_TOPIC = "/model/cycles"
 #: Prefix of a prediction's columns.
 RECONSTRUCTED_PREFIX = "reconstructed_"
 #: The columns a prediction joins on.
@@ -169,7 +169,8 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         The raw recording's SHA-256; None: the derived file's provenance ``source_sha256``.
     predicted : str or Path, optional
         A ``crankpress predict`` output of ``derived``: its CycleMetrics join on (cycle, cylinder) as
-        ``reconstructed_<field>`` (NaN, or null for integers and strings, where it has no row).
+        ``reconstructed_<field>``, an outer join: every cylinder cycle of either side is a row, the
+        side that has none NaN (null for integers and strings) there.
 
     Raises
     ------
@@ -187,27 +188,34 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         sha = prov.get("source_sha256")
         source_sha256 = sha if isinstance(sha, str) else None
     schema = table_schema(predicted=predicted is not None)
-    n = len(rows)
-    columns: dict[str, list] = {"recording": [recording] * n, "source_sha256": [source_sha256] * n,
-                                "speed_rpm": [speed_rpm] * n, "load_nm": [load_nm] * n}
-    names = [f.name for f in fields(CycleMetrics)]
-    for name in names:
-        columns[name] = [getattr(b, name) for b in rows]
+    measured = {(b.cycle, b.cylinder): b for b in rows}
+    reconstructed: dict[tuple[int, int], CycleMetrics] = {}
     if predicted is not None:
         pred_rows, _, _ = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
         if not pred_rows:
             raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
                              "give a `crankpress predict` output (.mcap)")
-        by_key = {(b.cycle, b.cylinder): b for b in pred_rows}
-        matched = [by_key.get((b.cycle, b.cylinder)) for b in rows]
-        if not any(matched):
+        reconstructed = {(b.cycle, b.cylinder): b for b in pred_rows}
+        if not measured.keys() & reconstructed.keys():
             raise ValueError(f"{predicted}: no cycle and cylinder in common with {derived}; give the "
                              "`crankpress predict` output of this processed recording")
+    keys = sorted(measured.keys() | reconstructed.keys())  # the outer join: a row of either side is kept
+    n = len(keys)
+    columns: dict[str, list] = {"recording": [recording] * n, "source_sha256": [source_sha256] * n,
+                                "speed_rpm": [speed_rpm] * n, "load_nm": [load_nm] * n}
+
+    def side(by_key: dict[tuple[int, int], CycleMetrics], name: str, column: str) -> list:
+        missing = math.nan if schema.field(column).type == pa.float64() else None
+        return [getattr(by_key[k], name) if k in by_key else missing for k in keys]
+
+    names = [f.name for f in fields(CycleMetrics)]
+    for name in names:
+        columns[name] = [k[KEY_FIELDS.index(name)] for k in keys] if name in KEY_FIELDS else \
+            side(measured, name, name)
+    if predicted is not None:
         for name in names:
-            if name in KEY_FIELDS:
-                continue
-            missing = math.nan if schema.field(RECONSTRUCTED_PREFIX + name).type == pa.float64() else None
-            columns[RECONSTRUCTED_PREFIX + name] = [missing if p is None else getattr(p, name) for p in matched]
+            if name not in KEY_FIELDS:
+                columns[RECONSTRUCTED_PREFIX + name] = side(reconstructed, name, RECONSTRUCTED_PREFIX + name)
     return pa.Table.from_pydict(columns, schema=schema)
 
 

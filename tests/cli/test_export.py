@@ -304,7 +304,9 @@ def test_a_prediction_joins_as_reconstructed_columns(tmp_path, capsys):
     df = pq.read_table(out).to_pandas().set_index(["cycle", "cylinder"])
     predicted = {(b.cycle, b.cylinder): b for _, _, b in open_recording(tmp_path / "pred.mcap").iter_messages(
         ["/model/cycles"]) if isinstance(b, B.CycleMetrics)}
-    assert 0 < len(predicted) <= len(df)
+    measured = {(b.cycle, b.cylinder) for b in cycle_blocks(tmp_path / "p.mcap")}
+    assert 0 < len(predicted) and set(df.index) == measured | predicted.keys()  # every row of either side
+    assert len(df) == len(measured | predicted.keys())
     names = [f.name for f in fields(B.CycleMetrics) if f.name not in ("cycle", "cylinder")]
     assert [c for c in df.columns if c.startswith("reconstructed_")] == [f"reconstructed_{n}" for n in names]
     for key, row in df.iterrows():

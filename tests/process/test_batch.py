@@ -285,3 +285,37 @@ def test_a_tasks_notes_keep_the_flag_and_prediction_warnings(tmp_path):
     assert any(n.startswith("warning: cylinder-cycles flagged SATURATED: raw samples at the ADC rail")
                for n in result.notes)  # ... and in the summary, once a recording whatever the counts
     assert "warning: its load 20 Nm lies outside the trained load range 10-10 Nm" in result.notes
+
+
+def test_a_tasks_partition_keeps_every_reconstructed_row(tmp_path):
+    """`batch --model`: a reconstructed cylinder cycle without a measured row (as `predict` gives cycle 1 of
+    cylinder 1 of a simulated recording) is a row of the partition, its measured figures NaN; none dropped."""
+    from dataclasses import replace
+
+    import pandas as pd
+
+    from crankpress.recording.reader import open_recording
+    from crankpress.recording.recorder import Recorder
+
+    src = tmp_path / "runs" / "run.mcap"
+    src.parent.mkdir()
+    record(SimTestBed(speed_rpm=1000, load_nm=10, cycles=6, seed=2), src, progress=False)
+
+    def predict(model, derived, predicted, *, overwrite, warn):
+        rows = [b for _, _, b in open_recording(derived).iter_messages(["/derived/cycles"])]
+        with Recorder(predicted, {"prediction": {"model": str(model)}}) as rec:
+            for b in rows:
+                rec.write(replace(b, source="RAGD"), "/model/cycles")
+            rec.write(replace(rows[0], cycle=rows[-1].cycle + 1, pmax_bar=42.0, source="RAGD"), "/model/cycles")
+
+    out = tmp_path / "out"
+    job = BatchJob(src, "run", out, out / "derived" / "run_processed.mcap", out / "derived" / "run_pred.mcap",
+                   model=src, predict=predict, code=code_version())
+    result = process_task(job)
+    measured = [b for _, _, b in open_recording(job.derived).iter_messages(["/derived/cycles"])]
+    assert result.rows == len(measured) + 1
+    t = read_campaign(out).to_pandas().sort_values(["cycle", "cylinder"])
+    assert len(t) == len(measured) + 1
+    last = t.iloc[-1]
+    assert (last["cycle"], last["reconstructed_pmax_bar"]) == (measured[-1].cycle + 1, 42.0)
+    assert np.isnan(last["pmax_bar"]) and pd.isna(last["source"]) and last["reconstructed_source"] == "RAGD"

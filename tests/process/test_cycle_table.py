@@ -199,16 +199,27 @@ def test_a_raw_recording_is_refused_with_what_to_do(runs):
 
 def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     """Reconstructed figures of some cylinder cycles (a prediction file's /model/cycles): joined where they
-    exist, NaN (floats) or null (integers, strings) elsewhere."""
+    exist, NaN (floats) or null (integers, strings) elsewhere; a reconstructed row without a measured one
+    (predict reconstructs a cycle whose cylinder `process` gave no figures) is kept, its measured side NaN."""
     derived = runs["e4"][1]
     blocks = blocks_of(derived)
     chosen = blocks[1::2]
+    extra = replace(blocks[0], cycle=blocks[-1].cycle + 1, pmax_bar=33.0, source="RAGD", flags=0)
     pred = tmp_path / "pred.mcap"
     with Recorder(pred, {"prediction": {"model": "m.json"}}) as rec:
         for b in chosen:
             rec.write(replace(b, pmax_bar=b.pmax_bar + 1.0, source="RAGD", flags=4, pmax_band_bar=0.5),
                       "/model/cycles")
+        rec.write(extra, "/model/cycles")
     t = cycle_table(derived, recording="e4", predicted=pred)
+    assert t.num_rows == len(blocks) + 1  # the outer join: every row of either side
+    last = t.slice(t.num_rows - 1).to_pylist()[0]
+    assert (last["cycle"], last["cylinder"], last["reconstructed_pmax_bar"]) == (extra.cycle, extra.cylinder, 33.0)
+    assert np.isnan(last["pmax_bar"]) and np.isnan(last["imep_net_bar"]) and last["flags"] is None
+    assert last["source"] is None and last["combustion"] is None and last["reconstructed_source"] == "RAGD"
+    assert (last["recording"], last["speed_rpm"], last["load_nm"]) == ("e4", 2600.0, 25.0)
+    assert t.column("source").null_count == 1 and t.column("pmax_bar").is_null().to_pylist().count(True) == 0
+    t = t.slice(0, len(blocks))  # the measured rows, in (cycle, cylinder) order as before
     assert t.column_names[-1] == "reconstructed_" + fields(CycleMetrics)[-1].name
     assert t.schema.field("reconstructed_pmax_bar").metadata[b"unit"] == b"bar"
     df = t.to_pandas().set_index(["cycle", "cylinder"])
