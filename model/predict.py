@@ -14,7 +14,7 @@ from ..conventions import CYCLE_DEG
 from ..plausibility import PRESSURE_LIMIT_BAR
 from ..process.metrics import COMBUSTION_FIELDS, FIGURES, combustion_classes, nanmean
 from ..recording import blocks as B
-from ..recording.info import OUTSIDE_VALIDITY_KIND, PREDICTED_CYCLES_TOPIC
+from ..recording.info import EVENTS_TOPIC, OUTSIDE_VALIDITY_KIND, PREDICTED_CYCLES_TOPIC
 from ..recording.recorder import Recorder
 from .estimator import label_of
 from .evaluate import cycle_errors, cycle_figures, split_cylinders
@@ -26,9 +26,8 @@ if TYPE_CHECKING:
     from ..process.dataset import CycleSet
 
 PREDICTED_MERGED_TOPIC = "/model/merged"
-#: Topic and kind of the Marker of a cycle outside the model's validity range (the kind and the
-#: cycles' topic defined with the recording's other names, crankpress.recording.info).
-EVENTS_TOPIC = "/events"
+#: Topic and kind of the Marker of a cycle outside the model's validity range (defined with the
+#: recording's other names in crankpress.recording.info, where the exported table reads them).
 OUTSIDE_KIND = OUTSIDE_VALIDITY_KIND
 #: Kind of the Marker of a cycle whose reconstruction is not a possible pressure (its trace
 #: and figures are written as NaN).

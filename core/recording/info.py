@@ -29,8 +29,8 @@ if TYPE_CHECKING:
 
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
-           "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_CYCLES_TOPIC", "OUTSIDE_VALIDITY_KIND", "SOURCE_DURATION_KEY",
-           "block_span_s", "missing_data"]
+           "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_CYCLES_TOPIC", "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND",
+           "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -50,8 +50,12 @@ RAW_PREFIX = "/raw/"
 MODEL_PREFIX = "/model/"
 #: Where a prediction keeps its reconstructed CycleMetrics.
 PREDICTED_CYCLES_TOPIC = "/model/cycles"
-#: The kind of a prediction's Marker (on ``/events``, ``extra["cycle"]`` the engine cycle) of a cycle
-#: outside the model's validity range (docs/model.md, "Where a model is valid").
+#: The topic of the Markers (an import's glitches, a live source's lost frames, a prediction's cycles
+#: outside the model's validity range ...).
+EVENTS_TOPIC = "/events"
+#: The kind of a prediction's Marker (on :data:`EVENTS_TOPIC`, ``topic`` :data:`PREDICTED_CYCLES_TOPIC`,
+#: ``extra["cycle"]`` the engine cycle) of a cycle outside the model's validity range (docs/model.md,
+#: "Where a model is valid").
 OUTSIDE_VALIDITY_KIND = "outside_validity"
 #: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
 #: holds the duration of the raw recording it was derived from, s.

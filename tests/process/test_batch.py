@@ -289,11 +289,13 @@ def test_a_tasks_notes_keep_the_flag_and_prediction_warnings(tmp_path):
 
 def test_a_tasks_partition_keeps_every_reconstructed_row(tmp_path):
     """`batch --model`: a reconstructed cylinder cycle without a measured row (as `predict` gives cycle 1 of
-    cylinder 1 of a simulated recording) is a row of the partition, its measured figures NaN; none dropped."""
+    cylinder 1 of a simulated recording) is a row of the partition, its measured figures NaN; none dropped;
+    the cycle of an outside_validity marker is marked in the outside_validity column."""
     from dataclasses import replace
 
     import pandas as pd
 
+    from crankpress.recording.blocks import Marker
     from crankpress.recording.reader import open_recording
     from crankpress.recording.recorder import Recorder
 
@@ -307,6 +309,8 @@ def test_a_tasks_partition_keeps_every_reconstructed_row(tmp_path):
             for b in rows:
                 rec.write(replace(b, source="RAGD"), "/model/cycles")
             rec.write(replace(rows[0], cycle=rows[-1].cycle + 1, pmax_bar=42.0, source="RAGD"), "/model/cycles")
+            rec.write(Marker(0.0, "outside_validity", "its load 10 Nm lies outside the trained load range 20-20 Nm",
+                             "/model/cycles", {"cycle": str(rows[0].cycle), "speed_rpm": "1000.0"}), "/events")
 
     out = tmp_path / "out"
     job = BatchJob(src, "run", out, out / "derived" / "run_processed.mcap", out / "derived" / "run_pred.mcap",
@@ -319,3 +323,5 @@ def test_a_tasks_partition_keeps_every_reconstructed_row(tmp_path):
     last = t.iloc[-1]
     assert (last["cycle"], last["reconstructed_pmax_bar"]) == (measured[-1].cycle + 1, 42.0)
     assert np.isnan(last["pmax_bar"]) and pd.isna(last["source"]) and last["reconstructed_source"] == "RAGD"
+    first = measured[0].cycle  # its outside_validity marker: every cylinder of that cycle, no other
+    assert t["outside_validity"].tolist() == [c == first for c in t["cycle"]]

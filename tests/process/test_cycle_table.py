@@ -38,7 +38,7 @@ from crankpress.process.cycle_table import (
 from crankpress.process.dataset import METRIC_FIELDS, load_cycles
 from crankpress.process.derived import sha256_of
 from crankpress.process.offline import process_recording
-from crankpress.recording.blocks import CycleMetrics
+from crankpress.recording.blocks import CycleMetrics, Marker
 from crankpress.recording.reader import open_recording
 from crankpress.recording.recorder import Recorder
 
@@ -211,7 +211,21 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
             rec.write(replace(b, pmax_bar=b.pmax_bar + 1.0, source="RAGD", flags=4, pmax_band_bar=0.5),
                       "/model/cycles")
         rec.write(extra, "/model/cycles")
+        t_out = float(chosen[0].time_s)  # as predict marks a cycle outside the model's validity range
+        rec.write(Marker(t_out, "outside_validity", "its load 25 Nm lies outside the trained load range 10-10 Nm",
+                         "/model/cycles", {"cycle": str(chosen[0].cycle), "speed_rpm": "2600.0"}), "/events")
+        rec.write(Marker(t_out, "implausible_reconstruction", "-80..20 bar", "/model/cycles",
+                         {"cycle": str(chosen[1].cycle)}), "/events")  # another kind: not outside
+        rec.write(Marker(t_out, "outside_validity", "", "/other", {"cycle": str(chosen[2].cycle)}), "/events")
     t = cycle_table(derived, recording="e4", predicted=pred)
+    assert t.column_names[-1] == "outside_validity" and t.schema.field("outside_validity").type == pa.bool_()
+    flagged = dict(zip(zip(t.column("cycle").to_pylist(), t.column("cylinder").to_pylist()),
+                       t.column("outside_validity").to_pylist(), strict=True))
+    reconstructed = {(b.cycle, b.cylinder) for b in chosen} | {(extra.cycle, extra.cylinder)}
+    for key, value in flagged.items():  # True on every reconstructed cylinder of that cycle, null without one
+        assert value is (None if key not in reconstructed else key[0] == chosen[0].cycle), key
+    assert sum(v is True for v in flagged.values()) == sum(b.cycle == chosen[0].cycle for b in chosen) >= 1
+    assert cycle_table(derived, recording="e4").column_names[-1] == fields(CycleMetrics)[-1].name  # no prediction
     assert t.num_rows == len(blocks) + 1  # the outer join: every row of either side
     last = t.slice(t.num_rows - 1).to_pylist()[0]
     assert (last["cycle"], last["cylinder"], last["reconstructed_pmax_bar"]) == (extra.cycle, extra.cylinder, 33.0)
@@ -220,7 +234,7 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     assert (last["recording"], last["speed_rpm"], last["load_nm"]) == ("e4", 2600.0, 25.0)
     assert t.column("source").null_count == 1 and t.column("pmax_bar").is_null().to_pylist().count(True) == 0
     t = t.slice(0, len(blocks))  # the measured rows, in (cycle, cylinder) order as before
-    assert t.column_names[-1] == "reconstructed_" + fields(CycleMetrics)[-1].name
+    assert t.column_names[-2] == "reconstructed_" + fields(CycleMetrics)[-1].name
     assert t.schema.field("reconstructed_pmax_bar").metadata[b"unit"] == b"bar"
     df = t.to_pandas().set_index(["cycle", "cylinder"])
     want = {(b.cycle, b.cylinder): b for b in chosen}
