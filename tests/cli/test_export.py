@@ -137,6 +137,26 @@ def test_traces_equal_the_cycle_set(files, tmp_path, case, fmt):
     assert checked >= 3 * len(cs.cylinders)
 
 
+@pytest.mark.parametrize("case", ["default", "angle"])
+def test_traces_theta_is_continuous_over_the_recording_as_the_docs_say(files, tmp_path, case):
+    """docs/batch.md: theta_deg is `720 cycle + theta`, not restarted per cycle (the per-cycle angle
+    `theta_deg - 720 cycle`): every cycle spans the same per-cycle window, 720 deg on from the one before."""
+    out = tmp_path / "traces.parquet"
+    assert main(["export", str(files[case]), "--what", "traces", "-o", str(out)]) == 0
+    t = pq.read_table(out).to_pandas()
+    span = t.groupby("cycle").theta_deg.agg(["min", "max"])
+    assert len(span) >= 3
+    np.testing.assert_array_equal(np.diff(span["min"].to_numpy()), 720.0 * np.diff(span.index.to_numpy()))
+    rel = t.theta_deg - 720.0 * t.cycle
+    assert rel.groupby(t.cycle).min().nunique() == 1 and rel.groupby(t.cycle).max().nunique() == 1
+    assert span["min"].iloc[-1] > 720.0 * (len(span) - 1)  # the last cycle's angles are far past one cycle's
+    from helpers.doc_commands import ROOT
+
+    doc = " ".join((ROOT / "docs" / "batch.md").read_text().split())
+    assert "`theta_deg` (the crank angle **continuous over the recording**, `720 cycle + theta`" in doc
+    assert "the per-cycle angle is `theta_deg - 720 cycle`" in doc
+
+
 def _trace_schema() -> pa.Schema:
     from crankpress.process.cycle_table import TRACE_COLUMNS
 
@@ -213,7 +233,7 @@ def test_refusals(files, tmp_path, capsys):
     assert pq.read_table(out).num_rows == len(cycle_blocks(files["default"]))
     before = files["default"].read_bytes()
     for extra in ([], ["--overwrite"]):
-        assert main(["export", str(files["default"]), "-o", str(files["default"]), *extra]) == 2
+        assert main(["export", str(files["default"]), "--format", "parquet", "-o", str(files["default"]), *extra]) == 2
         assert "is the input" in capsys.readouterr().err
     assert files["default"].read_bytes() == before
     cut, junk = tmp_path / "cut.mcap", tmp_path / "junk.mcap"
@@ -234,6 +254,32 @@ def test_refusals(files, tmp_path, capsys):
     assert main(["export", str(files["default"]), "--what", "traces", "--prediction", str(files["default"]),
                  "-o", str(tmp_path / "y.parquet")]) == 2
     assert "--prediction: the reconstructed figures join the per-cycle table" in capsys.readouterr().err
+
+
+def test_a_suffix_of_another_format_is_refused_and_gives_the_format_without_it(files, tmp_path, capsys):
+    """`--format parquet -o x.csv` wrote Parquet under a .csv name: refused, naming both and what to do; without
+    --format the suffix gives the format; a suffix of no format needs --format."""
+    src = str(files["default"])
+    for fmt, name, said in (("parquet", "x.csv", "name it x.parquet, or pass --format csv"),
+                            ("csv", "x.parquet", "name it x.csv, or pass --format parquet"),
+                            ("mdf4", "x.csv", "name it x.mf4, or pass --format csv"),
+                            ("parquet", "x.MF4", "name it x.parquet, or pass --format mdf4")):
+        assert main(["export", src, "--format", fmt, "-o", str(tmp_path / name)]) == 2
+        assert f"-o {tmp_path / name}: --format {fmt} writes " in (err := capsys.readouterr().err) and said in err
+    assert main(["export", src, "-o", str(tmp_path / "z.dat")]) == 2
+    assert "its suffix names no format of export; name a .parquet, .csv or .mf4 file, or pass --format" in \
+        capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written
+    n = len(cycle_blocks(files["default"]))
+    assert main(["export", src, "-o", str(tmp_path / "c.csv")]) == 0  # the suffix gives the format
+    assert (tmp_path / "c.csv").read_bytes()[:12] == b'"recording",'
+    assert pcsv.read_csv(tmp_path / "c.csv").num_rows == n
+    assert main(["export", src, "-o", str(tmp_path / "c.parquet")]) == 0
+    assert pq.read_table(tmp_path / "c.parquet").num_rows == n
+    assert main(["export", src, "-o", str(tmp_path / "c.mf4")]) == 0
+    assert (tmp_path / "c.mf4").read_bytes()[:3] == b"MDF"
+    assert main(["export", src, "--format", "csv", "-o", str(tmp_path / "c.txt")]) == 0  # no format's suffix
+    assert pcsv.read_csv(tmp_path / "c.txt").num_rows == n
 
 
 def test_the_parser_imports_no_pyarrow_or_pandas():
@@ -258,7 +304,9 @@ def test_a_prediction_joins_as_reconstructed_columns(tmp_path, capsys):
     df = pq.read_table(out).to_pandas().set_index(["cycle", "cylinder"])
     predicted = {(b.cycle, b.cylinder): b for _, _, b in open_recording(tmp_path / "pred.mcap").iter_messages(
         ["/model/cycles"]) if isinstance(b, B.CycleMetrics)}
-    assert 0 < len(predicted) <= len(df)
+    measured = {(b.cycle, b.cylinder) for b in cycle_blocks(tmp_path / "p.mcap")}
+    assert 0 < len(predicted) and set(df.index) == measured | predicted.keys()  # every row of either side
+    assert len(df) == len(measured | predicted.keys())
     names = [f.name for f in fields(B.CycleMetrics) if f.name not in ("cycle", "cylinder")]
     assert [c for c in df.columns if c.startswith("reconstructed_")] == [f"reconstructed_{n}" for n in names]
     for key, row in df.iterrows():
