@@ -35,7 +35,7 @@ from ..recording.blocks import CounterBlock, CounterKind, Marker, ToothBlock
 from ..wheel import Wheel, WheelError
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
-           "counter_block", "WheelGuess", "detect_wheel", "merge_split_teeth", "drop_glitches", "transitions",
+           "counter_block", "WheelGuess", "detect_wheel", "split_gaps", "merge_split_teeth", "drop_glitches", "transitions",
            "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US",
            "close_edges", "double_edge_markers"]
 
@@ -428,11 +428,48 @@ def _detect_extra_tooth(t, p, nb, min_revolutions):
     return WheelGuess(wheel.positions, wheel.missing, wheel.n_teeth, 1.0, int(counts.size), share, wheel)
 
 
+#: A span between gaps (in pitches) is one of the wheel's when it recurs in at least this
+#: fraction of the gap-to-gap spans (a wheel with up to 8 gaps per revolution: 1 / 8 each);
+#: a span seen in under half of that is a defect's (:func:`split_gaps`).
+SPAN_SHARE = 1.0 / 8
+
+
+def split_gaps(t: np.ndarray, nb: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    """The gaps without those that a missing edge made inside a run of teeth.
+
+    A tooth edge lost in the middle of a run doubles one period, which looks like a gap and
+    splits the span between two of the wheel's gaps in two. Such a gap is dropped when the
+    spans (in pitches) on either side are both rare (each in under ``SPAN_SHARE / 2`` of the
+    spans) and together make a common one (at least :data:`SPAN_SHARE`): the revolution then
+    shows one edge fewer (a local defect, flagged by the synchronisation) and the spans
+    after it keep their phase, so the pattern is the one most revolutions agree on. The one
+    rule for every wheel detection (:func:`detect_wheel`).
+    """
+    if gaps.size < 4:
+        return gaps
+    first = gaps + 1  # the first tooth after each gap
+    pitch = np.array([np.median(nb[a:b]) for a, b in zip(gaps[:-1], gaps[1:])])
+    span = np.round(np.diff(t[first]) / pitch).astype(np.int64)
+    vals, freq = np.unique(span, return_counts=True)
+    share = dict(zip(vals.tolist(), (freq / span.size).tolist()))
+    rare = np.array([share[s] < SPAN_SHARE / 2 for s in span.tolist()])
+    keep = np.ones(gaps.size, dtype=bool)
+    i = 0
+    while i < span.size - 1:
+        if rare[i] and rare[i + 1] and share.get(int(span[i] + span[i + 1]), 0.0) >= SPAN_SHARE:
+            keep[i + 1] = False  # the gap between spans i and i + 1
+            i += 2
+        else:
+            i += 1
+    return gaps[keep]
+
+
 def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | None:
     """The wheel of a tooth signal from its edge times (None if unclear).
 
     A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
-    around it (a single missing tooth doubles the period). When the angle spans between
+    around it (a single missing tooth doubles the period); a gap that a missing edge made
+    inside a run of teeth is not one (:func:`split_gaps`). When the angle spans between
     consecutive gaps (in pitches) and the edges between them repeat with a period of
     several gaps, over at least ``min_revolutions`` revolutions and in
     :data:`PATTERN_SHARE` of them, the wheel has several gaps (36-2-1, 36-2-2-2 ...) and its
@@ -451,7 +488,7 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
         return None
     p = np.diff(t)
     nb = _neighbour_pitch(p)
-    gaps = np.flatnonzero(p > 1.4 * nb)  # period index i: t[i] -> t[i + 1]
+    gaps = split_gaps(t, nb, np.flatnonzero(p > 1.4 * nb))  # period index i: t[i] -> t[i + 1]
     if gaps.size < min_revolutions + 1:
         return _detect_extra_tooth(t, p, nb, min_revolutions)
     multi = _detect_pattern(t, p, nb, gaps, min_revolutions)

@@ -26,7 +26,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
 from crankpress.process.teeth import teeth_init, teeth_step
-from crankpress.recording.blocks import AnalogBlock, Marker, ToothBlock
+from crankpress.recording.blocks import AnalogBlock, Marker, ToothBlock, TruthCycle
 from crankpress.recording.reader import open_recording
 
 ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
@@ -174,8 +174,9 @@ def test_a_stated_wheel_the_data_contradict_is_refused(truth, tmp_path):
         CsvSource(tmp_path / "la.csv", tmp_path / "la.toml")
 
 
-def _pressure_case(tmp_path, truth_blocks, *, cam, dead):
-    """The simulator's pressure as a bench CSV (volts), the crank (and cam) edge list beside it."""
+def _pressure_case(tmp_path, truth_blocks, *, cam, dead, crank=None):
+    """The simulator's pressure as a bench CSV (volts), the crank (and cam) edge list beside it
+    (``crank``: its rising and falling edges, default a 60-2 wheel's)."""
     adc = [b for b in truth_blocks if isinstance(b, AnalogBlock)]
     codes, chans, fs = np.concatenate([b.codes for b in adc]), adc[0].channels, adc[0].sample_rate_hz
     v = np.stack([codes[:, j] * c.volts_per_code + c.volts_offset for j, c in enumerate(chans)], axis=1)
@@ -185,7 +186,8 @@ def _pressure_case(tmp_path, truth_blocks, *, cam, dead):
         f.write("Time [s]," + ",".join(c.name for c in chans) + "\n")
         f.writelines(f"{i / fs:.8f}," + ",".join(f"{x:.6f}" for x in row) + "\n" for i, row in enumerate(v))
     truth = truth_arrays(truth_blocks)
-    write_logic_csv(tmp_path / "la.csv", {"crank": wheel_edges(truth, ToothWheelConfig(first_tooth_deg=81.0)),
+    crank = crank or wheel_edges(truth, ToothWheelConfig(first_tooth_deg=81.0))
+    write_logic_csv(tmp_path / "la.csv", {"crank": crank,
                                           "cam": half_moon_edges(truth, CAM_DEG)})
     m = '[csv]\ntime_column = "Time [s]"\n[edges.crank]\nfile = "la.csv"\ncolumn = "crank"\n'
     if cam:
@@ -225,6 +227,46 @@ def test_the_cam_fixes_the_phase_where_the_pressure_cannot(tmp_path, capsys):
     assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
     assert len(open_recording(out).blocks("/derived/cycles")) > 12
     assert _kinematics_vs_truth(out, truth_arrays(blocks))[2] < 0.01
+
+
+@pytest.mark.parametrize("pattern", ["36-2-1", "60-2"])
+def test_one_missing_edge_and_one_glitch_do_not_change_the_wheel(tmp_path, capsys, pattern):
+    """One tooth edge missing mid-run (a period of two pitches, like a gap of one) and one
+    extra pulse wider than ``glitch_us``: the wheel is the one most revolutions show (a
+    36-2-1 was detected as 18-1 and no cycle was right), the two defective revolutions are
+    flagged and the cycles of the others are the simulator's."""
+    blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=12, seed=5).blocks())
+    wheel = ToothWheelConfig(pattern=pattern, first_tooth_deg=FIRST_TOOTH_DEG)
+    rise, fall = wheel_edges(truth_arrays(blocks), wheel)
+    n = len(wheel.present())
+    k = 9 * n + 8  # the 9th tooth of the 10th revolution: not beside a gap
+    rise, fall = np.delete(rise, k), np.delete(fall, k)
+    j = 18 * n + 5  # an extra pulse in the low half of a pitch, eight revolutions later
+    low = rise[j + 1] - fall[j]
+    rise, fall = np.insert(rise, j + 1, fall[j] + 0.25 * low), np.insert(fall, j + 1, fall[j] + 0.5 * low)
+    raw, out = _pressure_case(tmp_path, blocks, cam=False, dead=False, crank=(rise, fall))
+    rec = open_recording(raw)
+    assert rec.metadata["csv"]["edges"]["crank"]["wheel"] == pattern
+    kept = []  # (start, end) s of the valid revolutions; the ticks count from the first edge
+    st = None
+    for b in rec.blocks("/raw/teeth/crank"):
+        st = st or teeth_init(wheel=b.wheel)
+        st, revs = teeth_step(st, b)
+        kept += [(a / b.timer_hz + rise[0], e / b.timer_hz + rise[0])
+                 for a, e, ok in zip(revs.start_ticks, revs.end_ticks, revs.valid) if ok]
+    defects = (rise[k - 1], rise[j])
+    assert not any(a < t < e for a, e in kept for t in defects)  # flagged, or the sync lost there
+    assert len(kept) >= 18
+    assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
+    truth = [b for b in blocks if isinstance(b, TruthCycle)]
+    got = open_recording(out).blocks("/derived/cycles")
+    assert len(got) > 24
+    for m in got:
+        tr = min(truth, key=lambda c: (c.cylinder != m.cylinder, abs(c.time_s - m.time_s)))
+        assert tr.cylinder == m.cylinder and abs(tr.time_s - m.time_s) < 0.01
+        assert m.flags == 0
+        assert abs(m.pmax_bar - tr.pmax_bar) < 0.05 and abs(m.theta_pmax_deg - tr.theta_pmax_deg) < 0.1
+    assert not any(abs(m.time_s - t) < 0.02 for m in got for t in defects)  # none over a defect
 
 
 @pytest.mark.parametrize("cam_high_deg", [360.0, 12.0])  # a half-moon, a single tooth
