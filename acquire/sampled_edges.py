@@ -35,8 +35,8 @@ from ..recording.blocks import CounterBlock, CounterKind, Marker, ToothBlock
 from ..wheel import Wheel, WheelError
 
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
-           "counter_block", "WheelGuess", "detect_wheel", "split_gaps", "merge_split_teeth", "drop_glitches", "transitions",
-           "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US",
+           "counter_block", "WheelGuess", "detect_wheel", "split_gaps", "merge_split_teeth", "drop_glitches",
+           "transitions", "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US",
            "close_edges", "double_edge_markers"]
 
 #: The highest crank speed a recorded engine is taken to reach, rpm, and the most teeth a crank
