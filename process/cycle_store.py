@@ -9,6 +9,7 @@ store instead, :func:`trim_before` drops rows no pending cycle needs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numba
@@ -269,15 +270,20 @@ def _put_rows(store, store_t, row, gap, vals, t):
         dst_t[i] = t[i]
 
 
-def adopt_fine_store(buf: GridBuffer, fs: FineStore) -> GridBuffer | None:
+def adopt_fine_store(buf: GridBuffer, fs: FineStore, traces: Sequence[AngleTrace] = ()) -> GridBuffer | None:
     """``buf`` extended to the end of the pressure stage's fine store ``fs`` (a
     :class:`~crankpress.process.pressure.FineStore`) by referring to it, without copying;
-    ``None`` when ``fs`` does not hold all of ``buf``'s rows (then the traces are copied).
+    ``None`` when ``fs`` does not hold all of ``buf``'s rows or all of the step's new ``traces``
+    (then the traces are copied).
 
     ``fs`` and ``buf`` come from the same stream, so equal indices hold equal values; the
-    store has no holes inside ``[fs.first, fs.end)`` (it starts afresh at one)."""
+    store has no holes inside ``[fs.first, fs.end)`` (it starts afresh at one, so a step whose
+    data hold a hole, an excluded revolution, made traces before it in a store ``fs`` no longer
+    holds: adopting ``fs`` would drop them, and every cycle before the hole with them)."""
     first = max(buf.first, fs.first)
     if buf.length and (buf.first < fs.first or buf.end > fs.end):
+        return None
+    if any(tr.first_index < fs.first for tr in traces):
         return None
     if fs.end < first:
         return None

@@ -271,7 +271,8 @@ def cycles_step(state: CyclesState, pressure: PressureOut) -> tuple[CyclesState,
         (:class:`EngineCycle`) and ``skipped`` (:class:`SkippedCycle`).
     """
     fine, grid = state.fine, state.grid
-    adopted = adopt_fine_store(fine, pressure.fine_store) if pressure.fine_store is not None else None
+    adopted = (adopt_fine_store(fine, pressure.fine_store, pressure.fine) if pressure.fine_store is not None
+               else None)
     if adopted is not None:
         fine = adopted
     else:

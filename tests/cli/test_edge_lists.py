@@ -261,7 +261,7 @@ def test_one_missing_edge_and_one_glitch_do_not_change_the_wheel(tmp_path, capsy
     assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
     truth = [b for b in blocks if isinstance(b, TruthCycle)]
     got = open_recording(out).blocks("/derived/cycles")
-    assert len(got) >= 3  # not > 24: the cycles before a flagged revolution are lost (a processing issue)
+    assert len(got) >= 12  # a 60-2 wheel kept 23 of 32, a 36-2-1 14: the defects, and each sync regained after them
     for m in got:
         tr = min(truth, key=lambda c: (c.cylinder != m.cylinder, abs(c.time_s - m.time_s)))
         assert tr.cylinder == m.cylinder and abs(tr.time_s - m.time_s) < 0.01

@@ -151,19 +151,24 @@ def test_chunk_size_invariance():
     assert sorted(skipped, key=key) == sorted(skipped2, key=key)
 
 
-def test_chunk_size_invariance_across_a_flagged_revolution():
-    """Runs of ~2 s (offline coalescing) or single edges: a block that holds a flagged
-    revolution loses nothing before it, so both give the same cycles and reports."""
+@pytest.mark.parametrize("glitch_s, run_s", [(3.0, 2.0), (1.0, 4.0)])
+def test_chunk_size_invariance_across_a_flagged_revolution(glitch_s, run_s):
+    """Runs of 2 or 4 s (offline coalescing: process's are 4 s) or single edges: a block that
+    holds a flagged revolution loses nothing before it, so all give the same cycles and reports.
+    A flagged revolution in the first run (1.0 s into a 4 s run) lost every cycle before it,
+    without a report: the cycle stage took over the pressure stage's store, which had started
+    afresh after the hole."""
     from crankpress.process.coalesce import coalesce
 
-    blocks = _glitch(processed(1, 40)[0], 3.0)
+    blocks = _glitch(processed(1, 40)[0], glitch_s)
     key = lambda c: (c.cycle, c.cylinder)  # noqa: E731
     runs = []
-    for bl in (blocks, list(coalesce(blocks, 2.0)), split_blocks(blocks, 7)):
+    for bl in (blocks, list(coalesce(blocks, run_s)), split_blocks(blocks, 7)):
         ccs, ecs, skipped = process_blocks(bl, calibration())
         runs.append((sorted(ccs, key=key), ecs, sorted(skipped, key=key)))
     (ccs, ecs, skipped), others = runs[0], runs[1:]
     assert any("not covered" in s.reason for s in skipped)
+    assert len(ccs) >= 3 * 40 - 3 * 6 and min(c.cycle for c in ccs) <= 1  # the cycles before the hole too
     for ccs2, ecs2, skipped2 in others:
         assert [key(c) for c in ccs] == [key(c) for c in ccs2]
         for a, b in zip(ccs, ccs2):
