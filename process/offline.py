@@ -481,20 +481,50 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
         cal = enc
     plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes)
+    calibration_option = (("--encoder", encoder) if encoder is not None and info.chain == "encoder" else
+                          ("--tooth-calibration", tooth_calibration) if tooth_calibration is not None
+                          and info.chain != "encoder" else None)
     plan.tdc_options, plan.tdc_note = estimate_tdc_offset(plan, engine_path=engine, progress=progress,
-                                                          say=lambda line: note(line, say))
+                                                          say=lambda line: note(line, say),
+                                                          calibration_option=calibration_option,
+                                                          engine_override=engine_override)
     return plan
 
 
+def tdc_command(src: str | Path, *, fired: bool, engine_path: str | Path | None = None,
+                calibration_option: tuple[str, str | Path] | None = None, engine_override: bool = False) -> str:
+    """The ``crankpress tdc`` line that writes the offset ``process`` estimated into a description: on
+    the same recording with the same calibration and engine description, into a copy of that
+    description beside it (``engine.toml`` -> ``engine_tdc.toml``: ``tdc`` never replaces one of its
+    inputs) or, without one, into ``engine.toml``."""
+    parts = ["crankpress tdc", str(src)]
+    if fired:
+        parts.append("--fired")
+    if calibration_option is not None:
+        parts += [calibration_option[0], str(calibration_option[1])]
+    if engine_path is not None:
+        parts += ["--engine", str(engine_path)]
+        if engine_override:
+            parts.append("--engine-override")
+        p = Path(engine_path)
+        out = str(p.with_name(f"{p.stem}_tdc{p.suffix or '.toml'}"))
+    else:
+        out = "engine.toml"
+    return " ".join([*parts, "-o", out])
+
+
 def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = None, progress: bool = False,
-                        say: Callable[[str], object] = _silent) -> tuple[dict, str]:
+                        say: Callable[[str], object] = _silent,
+                        calibration_option: tuple[str, str | Path] | None = None,
+                        engine_override: bool = False) -> tuple[dict, str]:
     """The TDC offset to process ``plan``'s recording with when none is stated: ``({"tdc_offset_deg":
     estimate}, note)``, or ``({}, note)`` when there is no pressure or no usable estimate (every figure
     is then flagged TDC_UNKNOWN). The pressure decides the method
     (:func:`~crankpress.process.tdc.pressure_asymmetry`, not the recording's ``mode``): fired cycles by
     the compression before combustion (:func:`~crankpress.process.tdc.find_fired_tdc_offset`), motored
     ones by the loss-angle method (:func:`~crankpress.process.tdc.find_tdc_offset`, centred on their
-    symmetry axis). ``engine_path`` names the description the note says to write the offset into;
+    symmetry axis). ``engine_path`` names the description the note says to write the offset into (a
+    copy of it, :func:`tdc_command`, with ``calibration_option`` and ``engine_override``);
     ``say`` gets the line that the estimate is being made (with ``progress``)."""
     from .tdc import FIRED_MIN_CYCLES, METHODS_TOLERANCE_DEG, TdcError, find_fired_tdc_offset, find_tdc_offset
 
@@ -507,7 +537,11 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
         note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
                 f"reference tooth) and no pressure to estimate it from: angles count from {frame}")
         return {}, note
-    where = f"--engine {engine_path}" if engine_path else "an engine description (--engine)"
+    where = (f"a copy of --engine {engine_path}, and pass that with --engine" if engine_path
+             else "an engine description (--engine)")
+    def command(fired: bool) -> str:
+        return tdc_command(src, fired=fired, engine_path=engine_path, calibration_option=calibration_option,
+                           engine_override=override is not None and engine_override)
     if progress:  # the summary says what was found; this pass over the file takes a while
         say("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
@@ -527,7 +561,7 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
                         f"shows no combustion): tdc_offset_deg = {mres.offset_deg:+.2f} deg (spread "
                         f"{mres.thermodynamic.std_deg:.2f} deg std over cycles; method: thermodynamic loss angle, "
                         f"the curve symmetry within {mres.disagreement_deg:.2f} deg); to make it permanent, write it "
-                        f"into {where}: `crankpress tdc {src} -o engine.toml`")
+                        f"into {where}: `{command(False)}`")
                 return {"tdc_offset_deg": mres.offset_deg}, note
     except TdcError as e:
         res, why = None, str(e)
@@ -538,7 +572,7 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
         return {}, note
     note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
             f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
-            f"write it into {where}: `crankpress tdc {src} --fired -o engine.toml`")
+            f"write it into {where}: `{command(True)}`")
     return {"tdc_offset_deg": res.offset_deg}, note
 
 

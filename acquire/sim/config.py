@@ -334,6 +334,10 @@ class SimConfig:
         if 2 * self.encoder.n_harmonics >= self.encoder.ppr:
             raise SimConfigError("encoder.n_harmonics must be below ppr / 2 (the pattern has ppr marks)")
 
+    def unrecorded_cylinders(self) -> list[int]:
+        """The cylinders (1-based) whose pressure ``adc.channels`` does not record (no ``p_cylN``)."""
+        return [c for c in range(1, self.engine.n_cylinders + 1) if f"p_cyl{c}" not in self.adc.channels]
+
     # ---- derived coupling values ---------------------------------------------------
     def coupling_stiffness_nm_per_rad(self) -> float:
         """Coupling stiffness, N m/rad: explicit, or chosen for ``coupling.mode_hz``.

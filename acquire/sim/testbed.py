@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ import numpy as np
 from crankpress.acquire.sim import combustion as cb
 from crankpress.acquire.sim import sensors as sn
 from crankpress.acquire.sim.config import AdcConfig, SimConfig, SimConfigError
-from crankpress.acquire.sources import Option, Source, SourceError
+from crankpress.acquire.sources import Option, Source, SourceError, SourceWarning
 from crankpress.conventions import rpm_to_rad_s
 from crankpress.documents import read_toml
 from crankpress.engine import knock_frequency_hz
@@ -123,6 +124,13 @@ class SimTestBed(Source):
         if sample_rate is not None:
             cfg = cfg.replace(adc=dataclasses.replace(cfg.adc, sample_rate_hz=sample_rate))
         mode = "coast_down" if coast_down else "motored" if motored else "test_point"
+        missing = cfg.unrecorded_cylinders()
+        indicated = cfg.engine.n_cylinders - len(missing)
+        if missing and indicated > 1 and not coast_down:  # more cylinders than the [adc] channels edited for
+            names = ", ".join(f'"p_cyl{c}"' for c in missing)  # (one indicated cylinder is a choice)
+            warnings.warn(f"{config}: [adc] channels record no pressure of cylinder "
+                          f"{', '.join(map(str, missing))} of {cfg.engine.n_cylinders} (left out of the merged "
+                          f"trace); add {names} to them", SourceWarning, stacklevel=2)
         return cls(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed, mode=mode)
 
     @classmethod

@@ -64,6 +64,7 @@ PRINTED_BY = {
     ("model/predict.py", "--max-band-pct"): ("predict",),
     ("process/calibration.py", "--encoder"): ("process",),
     ("process/offline.py", "--engine-override"): (*CHECKED_ENGINE, "batch"),
+    ("process/offline.py", "--engine"): ("process", "batch"),
     ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
     ("model/multi.py", "--encoder"): ("process",),  # predict/evaluate: process the recording with it
