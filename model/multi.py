@@ -385,7 +385,9 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     if load is not None and known:
         margin = max(LOAD_MARGIN * max(abs(known[0]), abs(known[1])), LOAD_MARGIN_MIN_NM)
         if load < known[0] - margin or load > known[1] + margin:
-            reasons.append(f"its load {load:g} Nm lies outside the trained load range {known[0]:g}-{known[1]:g} Nm")
+            trained = (f"load {known[0]:g} Nm" if known[0] == known[1] else
+                       f"load range {known[0]:g}-{known[1]:g} Nm")
+            reasons.append(f"its load {load:g} Nm lies outside the trained {trained}")
             flags[:] = True
     diffs = engine_differences(validity, cs)
     if diffs:

@@ -646,7 +646,7 @@ def engine_provenance(info: RecordingInfo, engine: EngineDescription | None = No
 def describe_engine(desc: EngineDescription, note: str) -> str:
     """One line on an engine description and its one source (every value comes from it):
     ``engine: 79.0 x 76.5 mm, ..., TDC offset not known (built-in default: ...)``."""
-    where = note if desc.source is EngineSource.DEFAULT else f"{desc.source.value}: {note}"
+    where = note if desc.source is EngineSource.DEFAULT or desc.source.value in note else f"{desc.source.value}: {note}"
     return f"engine: {desc.summary()} ({where})"
 
 
