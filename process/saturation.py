@@ -195,15 +195,16 @@ def _held_peak(x, i, b, top, q):
     m = max(FLAT_FIT_MIN, run // 4)
     centre = 0.5 * (i + b - 1)
     half = 0.5 * run + m
-    s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
+    us, ys = np.empty(2 * m), np.empty(2 * m)  # the flanks: (sample - centre) / half, value - top
+    k = 0
     for j in range(max(i - m, 0), min(b + m, n)):
-        if j >= i and j < b:
-            continue
         v = float(x[j])
-        if not np.isfinite(v):
-            continue
-        u = (j - centre) / half
-        y = v - float(top)
+        if (j < i or j >= b) and np.isfinite(v):
+            us[k], ys[k] = (j - centre) / half, v - float(top)
+            k += 1
+    s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
+    for f in range(k):
+        u, y = us[f], ys[f]
         uu = u * u
         s0 += 1.0
         s1 += u
@@ -231,14 +232,9 @@ def _held_peak(x, i, b, top, q):
     if not b2 < 0.0:
         return False
     ssr = 0.0
-    for j in range(max(i - m, 0), min(b + m, n)):
-        if j >= i and j < b:
-            continue
-        v = float(x[j])
-        if not np.isfinite(v):
-            continue
-        u = (j - centre) / half
-        r = v - float(top) - (b0 + b1 * u + b2 * u * u)
+    for f in range(k):
+        u = us[f]
+        r = ys[f] - (b0 + b1 * u + b2 * u * u)
         ssr += r * r
     sd = np.sqrt(ssr / (s0 - 3.0) * c00 / det)
     return abs(b0) <= FLAT_MARGIN_QUANTA * q + FLAT_MARGIN_SD * sd
