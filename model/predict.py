@@ -14,7 +14,7 @@ from ..conventions import CYCLE_DEG
 from ..plausibility import PRESSURE_LIMIT_BAR
 from ..process.metrics import COMBUSTION_FIELDS, FIGURES, combustion_classes, nanmean
 from ..recording import blocks as B
-from ..recording.info import EVENTS_TOPIC, OUTSIDE_VALIDITY_KIND, PREDICTED_CYCLES_TOPIC
+from ..recording.info import EVENTS_TOPIC, OUTSIDE_VALIDITY_KIND, PREDICTED_CYCLES_TOPIC, PREDICTED_MERGED_TOPIC
 from ..recording.recorder import Recorder
 from .estimator import label_of
 from .evaluate import cycle_errors, cycle_figures, split_cylinders
@@ -25,7 +25,6 @@ if TYPE_CHECKING:
     from ..engine_description import EngineDescription
     from ..process.dataset import CycleSet
 
-PREDICTED_MERGED_TOPIC = "/model/merged"
 #: Topic and kind of the Marker of a cycle outside the model's validity range (defined with the
 #: recording's other names in crankpress.recording.info, where the exported table reads them).
 OUTSIDE_KIND = OUTSIDE_VALIDITY_KIND

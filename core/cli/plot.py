@@ -65,9 +65,6 @@ WHAT_HELP = {
 }
 #: Revolutions of a raw recording whose speed is shown mark by mark (a firing pulse is a few tens of marks).
 RAW_DETAIL_REVOLUTIONS = 4
-#: Topics of a predicted recording (``crankpress predict``).
-PREDICTED_MERGED_TOPIC = "/model/merged"
-PREDICTED_CYCLES_TOPIC = "/model/cycles"
 
 
 def add_plot(sub: argparse._SubParsersAction) -> None:
@@ -120,6 +117,7 @@ def file_kind(path: Path) -> tuple[str, Recording | None]:
     ``predicted`` (it has ``/model/merged``), ``processed`` (``/derived/merged``) or ``raw``."""
     if path.suffix.lower() == ".json":
         return "calibration", None
+    from ..recording.info import PREDICTED_MERGED_TOPIC
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
@@ -519,7 +517,7 @@ def read_predicted(rec: Recording, path: Path) -> Predicted:
 
     from ..conventions import owner_window_deg
     from ..recording import blocks as B
-    from ..recording.info import RecordingInfo
+    from ..recording.info import PREDICTED_CYCLES_TOPIC, PREDICTED_MERGED_TOPIC, RecordingInfo
     from ..viz.plot import CYCLE_FIGURES
 
     band_of_figure = _band_of_figure()

@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
-           "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_CYCLES_TOPIC", "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND",
+           "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_MERGED_TOPIC", "PREDICTED_CYCLES_TOPIC",
+           "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND",
            "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
@@ -48,7 +49,8 @@ TOOTH_PREFIX = "/raw/teeth/"
 RAW_PREFIX = "/raw/"
 #: Prefix of the topics of a prediction (``crankpress predict``: ``/model/merged``, ``/model/cycles``).
 MODEL_PREFIX = "/model/"
-#: Where a prediction keeps its reconstructed CycleMetrics.
+#: Where a prediction keeps its reconstructed merged traces and CycleMetrics.
+PREDICTED_MERGED_TOPIC = "/model/merged"
 PREDICTED_CYCLES_TOPIC = "/model/cycles"
 #: The topic of the Markers (an import's glitches, a live source's lost frames, a prediction's cycles
 #: outside the model's validity range ...).
