@@ -10,7 +10,8 @@ in one process, ``--repeat`` times each:
   cached kernel's load), which the chain would pay otherwise;
 * :func:`~crankpress.process.calibration.check_against_recording` alone;
 * :func:`~crankpress.process.tdc.stated_offset_warning` on the first cycles the chain kept
-  (:class:`~crankpress.process.tdc.PressureSample`), the check of a stated TDC offset;
+  (:class:`~crankpress.process.tdc.PressureSample`), the check of a stated TDC offset, and
+  :func:`~crankpress.process.tdc.clock_drift_warning` on the first and last (the ADC's clock);
 * the whole :func:`~crankpress.process.offline.process_file` in the calling thread (``overlap=False``),
   so that its CPU time is one thread's (its bytes read include the source's SHA-256 for the provenance).
 
@@ -98,23 +99,31 @@ def main() -> None:
 
     print(row("  check_against_recording", [measured(check_table) for _ in range(args.repeat)]))
     kept: list = []
-    original = T.stated_offset_warning
+    kept_drift: list = []
+    original, original_drift = T.stated_offset_warning, T.clock_drift_warning
 
     def keeping(*a: object, **k: object) -> str | None:
         kept.append(a)
         return original(*a, **k)  # type: ignore[arg-type]
 
-    T.stated_offset_warning = keeping  # type: ignore[assignment]
+    def keeping_drift(*a: object, **k: object) -> str | None:
+        kept_drift.append(a)
+        return original_drift(*a, **k)  # type: ignore[arg-type]
+
+    T.stated_offset_warning, T.clock_drift_warning = keeping, keeping_drift  # type: ignore[assignment]
     try:
         runs = [measured(lambda: O.process_file(src, work / "p.mcap", encoder=enc, plan=plan, overwrite=True,
                                                 overlap=False)) for _ in range(args.repeat + 1)]
     finally:
-        T.stated_offset_warning = original
+        T.stated_offset_warning, T.clock_drift_warning = original, original_drift
     print(row("process_file, first call (more kernels)", runs[:1]))
     print(row("process_file (one thread)", runs[1:]))
     if kept:
         print(row("  stated_offset_warning (first cycles)", [measured(lambda: original(*kept[0]))
                                                               for _ in range(args.repeat)]))
+    if kept_drift:  # the first cycles' fit again, and the last cycles'
+        print(row("  clock_drift_warning (first and last cycles)", [measured(lambda: original_drift(*kept_drift[0]))
+                                                                    for _ in range(args.repeat)]))
 
 
 if __name__ == "__main__":

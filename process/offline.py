@@ -12,6 +12,7 @@ the processing in the calling thread (:mod:`crankpress.background`); the bytes w
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -59,6 +60,9 @@ ENCODER_EDGE_LIST_ADVICE = ("for an encoder edge list, state glitch_us in its [e
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
 READ_AHEAD_RUNS = 1
+#: The largest ADC clock error ``process --adc-clock-ppm`` takes, ppm: quartz crystals are off by tens of
+#: ppm; beyond this the stated sample rate is wrong, not the clock.
+ADC_CLOCK_PPM_MAX = 1000.0
 
 
 @dataclass
@@ -165,8 +169,9 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 
-def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
-    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them.
+def read_blocks(rec: Recording, topics: Iterable[str], *, adc_clock_ppm: float = 0.0) -> Iterator[B.Block]:
+    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them; with
+    ``adc_clock_ppm``, the analogue blocks on the counters' clock (:func:`on_counter_clock`).
 
     Raises
     ------
@@ -176,11 +181,22 @@ def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
     for topic, _, block in rec.iter_messages(topics):
         if not isinstance(block, B.Block):
             raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__} is not a crankpress block")
+        if adc_clock_ppm and isinstance(block, B.AnalogBlock):
+            block = on_counter_clock(block, adc_clock_ppm)
         yield block
 
 
-def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True) -> Iterator[Any]:
-    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`) coalesced into runs of
+def on_counter_clock(block: B.AnalogBlock, adc_clock_ppm: float) -> B.AnalogBlock:
+    """``block`` with its sample rate as the counters' clock measures it: the stated rate times
+    ``1 + adc_clock_ppm 1e-6`` (an ADC whose clock runs that many ppm fast), its time from that
+    (``process --adc-clock-ppm``, what :func:`~crankpress.process.tdc.clock_drift_warning` measures)."""
+    rate_hz = block.sample_rate_hz * (1.0 + 1e-6 * adc_clock_ppm)
+    return replace(block, sample_rate_hz=rate_hz, time_s=block.first_sample / rate_hz)
+
+
+def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True,
+             adc_clock_ppm: float = 0.0) -> Iterator[Any]:
+    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`, with ``adc_clock_ppm``) coalesced into runs of
     :data:`COALESCE_S` seconds, as offline processing feeds them to the chain.
 
     With ``overlap``, they are read, decompressed, decoded and coalesced in a reader thread, at
@@ -189,7 +205,7 @@ def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True) -> 
     """
     from .coalesce import coalesce
 
-    runs = coalesce(read_blocks(rec, topics), COALESCE_S)
+    runs = coalesce(read_blocks(rec, topics, adc_clock_ppm=adc_clock_ppm), COALESCE_S)
     if not overlap:
         return runs
     from ..background import ahead
@@ -217,7 +233,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
                       engine: EngineDescription | None = None, engine_note: str | None = None,
                       info: RecordingInfo | None = None, check_tdc_offset: bool = False,
-                      source_sha256: str | None = None, overlap: bool = True,
+                      source_sha256: str | None = None, overlap: bool = True, adc_clock_ppm: float = 0.0,
                       **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
@@ -266,6 +282,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
         Read in a reader thread and write in a writer thread beside the processing
         (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
         the calling thread. The derived file's bytes are the same.
+    adc_clock_ppm : float
+        The ADC's clock runs this many ppm fast against the counters' (:func:`on_counter_clock`):
+        its samples are placed on the crank by that rate; stored in the derived file's provenance.
     """
     from .derived import pressure_provenance, write_derived
     from .pipeline import PipelineConfig, run
@@ -290,28 +309,41 @@ def process_recording(src: str | Path, dst: str | Path, *,
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    runs = raw_runs(rec, raw, overlap=overlap)
+    runs = raw_runs(rec, raw, overlap=overlap, adc_clock_ppm=adc_clock_ppm)
     blocks = track_data(runs, bar, every_s=0.5)
-    from .tdc import PressureSample, stated_offset_warning
+    from .tdc import PressureSample, clock_drift_warning, fired_check, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
-    check = check_tdc_offset and config.tdc_offset_deg is not None and config.with_pressure and config.kind != "angle"
+    timed = config.with_pressure and config.kind != "angle"  # pressure placed on the crank by its time
+    check = check_tdc_offset and config.tdc_offset_deg is not None and timed
     try:
-        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
+        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if timed else ()))),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
-                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})},
+                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
+                                  **({"adc_clock_ppm": adc_clock_ppm} if adc_clock_ppm else {})},
                       overlap=overlap)
     finally:
         bar.close()
         close_runs = getattr(runs, "close", None)
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
-    if check and config.tdc_offset_deg is not None:
-        warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks,
-                                        config.cycles_config().indicated, f"crankpress tdc {src} --fired")
-        if warning is not None:
-            summary.warnings.append(warning)
+    if timed:
+        indicated = config.cycles_config().indicated
+        first = fired_check(config.geometry, sample.blocks, indicated)
+        if check and config.tdc_offset_deg is not None:
+            warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
+                                            f"crankpress tdc {src} --fired", fired=first)
+            if warning is not None:
+                summary.warnings.append(warning)
+        adc = info.metadata.get("sensors", {}).get("adc") if isinstance(info.metadata.get("sensors"), dict) else None
+        rate = adc.get("sample_rate_hz") if isinstance(adc, dict) else None
+        drift = clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
+                                    float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
+                                    "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters "
+                                    "and the ADC on one clock", first=first)
+        if drift is not None:
+            summary.warnings.append(drift)
     summary.wall_s = time.perf_counter() - start
     return summary
 
@@ -397,12 +429,14 @@ class ProcessPlan:
     tdc_options: dict = field(default_factory=dict)  # {"tdc_offset_deg": estimate} when it was estimated
     tdc_note: str = ""  # how the TDC offset was found (or why not)
     notes: list = field(default_factory=list)  # the warnings and notes said while planning, in order
+    adc_clock_ppm: float = 0.0  # the ADC's clock against the counters' (process_recording's)
 
 
 def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
                     tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
                     engine_override: bool = False, progress: bool = False, only_its_calibration: bool = False,
-                    say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessPlan:
+                    say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
+                    adc_clock_ppm: float = 0.0) -> ProcessPlan:
     """Load and check everything :func:`process_file` processes ``src`` with, as ``crankpress process`` does.
 
     The calibration must be the one the recording's chain takes (:func:`check_calibration_options`);
@@ -432,6 +466,8 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         Each gets a line as soon as it is known: ``say`` the notes and warnings of ``process``'s
         stdout, ``warn`` the one of its stderr (the built-in default engine is used). Every line is
         also in :attr:`ProcessPlan.notes`.
+    adc_clock_ppm : float
+        :func:`process_recording`'s, also for estimating the TDC offset.
 
     Raises
     ------
@@ -480,7 +516,12 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
         cal = enc
-    plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes)
+    if not (math.isfinite(adc_clock_ppm) and abs(adc_clock_ppm) <= ADC_CLOCK_PPM_MAX):
+        raise ValueError(f"adc_clock_ppm = {adc_clock_ppm:g}: an ADC clock is off by at most "
+                         f"{ADC_CLOCK_PPM_MAX:g} ppm (crystals: tens of ppm); a larger error is a wrong sample rate, "
+                         "state the right one where the recording was made or imported")
+    plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes,
+                       adc_clock_ppm=adc_clock_ppm)
     calibration_option = (("--encoder", encoder) if encoder is not None and info.chain == "encoder" else
                           ("--tooth-calibration", tooth_calibration) if tooth_calibration is not None
                           and info.chain != "encoder" else None)
@@ -545,11 +586,13 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
     if progress:  # the summary says what was found; this pass over the file takes a while
         say("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
-        res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress)
+        res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress,
+                                    adc_clock_ppm=plan.adc_clock_ppm)
         why = res.usable()
         if res.is_motored:
             mres = find_tdc_offset(src, calibration=cal, engine=override,
-                                   expected_offset_deg=res.motored_offset_deg, progress=progress)
+                                   expected_offset_deg=res.motored_offset_deg, progress=progress,
+                                   adc_clock_ppm=plan.adc_clock_ppm)
             if mres.thermodynamic.n < FIRED_MIN_CYCLES:
                 why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
             elif not mres.disagreement_deg <= METHODS_TOLERANCE_DEG:
@@ -582,7 +625,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                  overwrite: bool = False, progress: bool = False, only_its_calibration: bool = False,
                  listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
                  say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
-                 source_sha256: str | None = None, overlap: bool = True) -> ProcessSummary:
+                 source_sha256: str | None = None, overlap: bool = True, adc_clock_ppm: float = 0.0) -> ProcessSummary:
     """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
     does: :func:`plan_processing` (the calibration, the engine, the TDC offset; pass ``plan`` when
     made already), then :func:`process_recording` with the stated offset checked against the fired
@@ -598,12 +641,14 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     if plan is None:
         plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
                                engine_override=engine_override, progress=progress,
-                               only_its_calibration=only_its_calibration, say=say, warn=warn)
+                               only_its_calibration=only_its_calibration, say=say, warn=warn,
+                               adc_clock_ppm=adc_clock_ppm)
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
                                 check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
-                                source_sha256=source_sha256, overlap=overlap, **plan.tdc_options)
+                                source_sha256=source_sha256, overlap=overlap, adc_clock_ppm=plan.adc_clock_ppm,
+                                **plan.tdc_options)
     summary.tdc_note = plan.tdc_note
     return summary
 

@@ -31,6 +31,7 @@ show a heat release (a fired cycle) or a peak far from TDC, or when the fit fail
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -52,7 +53,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
            "analyse_fired_cycle", "fired_tdc_from_pressure", "find_fired_tdc_offset", "FiredTdcResult",
-           "find_tdc_offset", "rejection_groups", "pressure_asymmetry", "MOTORED_MAX_ASYMMETRY",
+           "find_tdc_offset", "rejection_groups", "clock_drift_warning", "fired_check", "pressure_asymmetry",
+           "MOTORED_MAX_ASYMMETRY",
            "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
 
 #: Half width of the analysed window around each TDC, deg.
@@ -685,7 +687,7 @@ def _continuous_pressure(blocks: Sequence[CylinderPressure]) -> tuple[int, float
 def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                     expected_offset_deg: float = 0.0, step_deg: float = 0.1,
                     engine: EngineDescription | None = None, min_cycles: int = 10,
-                    progress: bool = False) -> TdcResult:
+                    progress: bool = False, adc_clock_ppm: float = 0.0) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
     Parameters
@@ -707,6 +709,8 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
         Fewer usable cycles per cylinder than this give a warning.
     progress : bool
         Show a progress bar over the file (:func:`crankpress.progress.bar`).
+    adc_clock_ppm : float
+        The ADC's clock against the counters' (:func:`~crankpress.process.offline.on_counter_clock`).
 
     Raises
     ------
@@ -715,7 +719,8 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
                                                         step_deg=step_deg, progress=progress,
-                                                        frame_offset_deg=expected_offset_deg)
+                                                        frame_offset_deg=expected_offset_deg,
+                                                        adc_clock_ppm=adc_clock_ppm)
     tp = info.test_point
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
@@ -939,10 +944,10 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
                           engine: EngineDescription | None, step_deg: float, progress: bool = False,
-                          frame_offset_deg: float = 0.0) -> tuple:
+                          frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0) -> tuple:
     """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
     (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
-    a progress bar."""
+    a progress bar; ``adc_clock_ppm``: :func:`~crankpress.process.offline.read_blocks`'s."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
@@ -963,7 +968,8 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     skipped: list[str] = []
     t0_ns, t1_ns = rec.time_range_ns()
     with bar((t1_ns - t0_ns) / 1e9, f"analysing {Path(path).name}", quiet=not progress) as shown:
-        for d in run(track_data(coalesce(read_blocks(rec, topics), COALESCE_S), shown, every_s=0.5), config):
+        raw = coalesce(read_blocks(rec, topics, adc_clock_ppm=adc_clock_ppm), COALESCE_S)
+        for d in run(track_data(raw, shown, every_s=0.5), config):
             if isinstance(d, B.CylinderPressure):
                 pressure.append(d)
             elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
@@ -973,9 +979,10 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
 
 def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                           engine: EngineDescription | None = None, step_deg: float = 0.2,
-                          progress: bool = False) -> FiredTdcResult:
+                          progress: bool = False, adc_clock_ppm: float = 0.0) -> FiredTdcResult:
     """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
-    from the compression before combustion (:func:`fired_tdc_from_pressure`).
+    from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
+    the ADC's clock against the counters' (:func:`~crankpress.process.offline.on_counter_clock`).
 
     Raises
     ------
@@ -983,7 +990,8 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         No cylinder pressure came out of processing.
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg, progress=progress)
+                                                        step_deg=step_deg, progress=progress,
+                                                        adc_clock_ppm=adc_clock_ppm)
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                        f"revolution excluded{': ' + skipped[0] if skipped else ''})")
@@ -1016,20 +1024,32 @@ TDC_CHECK_STEPS_DEG = (1.0, 0.2)
 
 @dataclass
 class PressureSample:
-    """A listener of the chain keeping the first engine cycles of
-    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning`):
-    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and one more
-    (a cylinder-cycle's window reaches into the engine cycles beside it)."""
+    """A listener of the chain keeping the first and the last engine cycles of
+    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning` and
+    :func:`clock_drift_warning`): at each end enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of
+    ``n_cylinders`` indicated cylinders, and one more (a cylinder-cycle's window reaches into the
+    engine cycles beside it). ``tail`` holds the last ones not in ``blocks``."""
 
     n_cylinders: int = 1
     blocks: list = field(default_factory=list)
+    tail: collections.deque = field(default_factory=collections.deque)
+
+    @property
+    def limit(self) -> int:
+        """Engine cycles kept at each end."""
+        return 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
 
     def __call__(self, block: object) -> None:
         from ..recording.blocks import CylinderPressure
 
-        limit = 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
-        if isinstance(block, CylinderPressure) and len(self.blocks) < limit:
+        if not isinstance(block, CylinderPressure):
+            return
+        if len(self.blocks) < self.limit:
             self.blocks.append(block)
+            return
+        self.tail.append(block)
+        if len(self.tail) > self.limit:
+            self.tail.popleft()
 
 
 def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
@@ -1060,24 +1080,86 @@ def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np
     return out
 
 
+def fired_check(geom: EngineGeometry, blocks: Sequence[CylinderPressure],
+                cylinders: Sequence[int] | None) -> FiredTdcResult | None:
+    """The fired-cycle TDC estimate of the checks below from ``blocks`` (a few consecutive engine
+    cycles, each cylinder-cycle pegged again in a frame of its own, :data:`TDC_CHECK_STEPS_DEG`);
+    None without blocks."""
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    first, step, p = cont
+    return fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
+                                   steps_deg=TDC_CHECK_STEPS_DEG)
+
+
 def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Sequence[CylinderPressure],
-                          cylinders: Sequence[int] | None, fix: str) -> str | None:
+                          cylinders: Sequence[int] | None, fix: str, *,
+                          fired: FiredTdcResult | None = None) -> str | None:
     """A warning when the fired cycles of ``blocks`` (processed with the stated offset) put the TDC
     more than :data:`TDC_DISAGREE_DEG` from where ``stated_deg`` puts it, else None (also for motored
     cycles, and when no fired estimate is usable: too few or too scattered cycles).
 
     The blocks are in the frame of the stated offset, so :func:`fired_tdc_from_pressure` measures the
     residual: the estimate is ``stated + residual``. ``fix``: the command that makes it right.
+    ``fired``: :func:`fired_check` of ``blocks``, when the caller has it already.
     """
-    cont = _continuous_pressure(blocks)
-    if cont is None:
-        return None
-    first, step, p = cont
-    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
-                                  steps_deg=TDC_CHECK_STEPS_DEG)
-    if res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
+    res = fired if fired is not None else fired_check(geom, blocks, cylinders)
+    if res is None or res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
         return None
     estimate = _wrap_180(stated_deg + res.offset_deg)
     return (f"the stated tdc_offset_deg = {stated_deg:+.2f} deg disagrees with the fired-cycle estimate "
             f"{estimate:+.2f} deg ({res.n} cylinder-cycles, spread {res.std_deg:.2f} deg; more than "
             f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")
+
+
+#: A fired-cycle TDC that moves by more than this from the first engine cycles of a record to its last
+#: is warned about as a clock drift, deg (and by more than CLOCK_DRIFT_SIGMAS standard errors of the
+#: difference). Set before looking at data: both estimates share the estimator's bias (wall heat, blow-by),
+#: so only its noise and a change of the engine's state remain, a few tenths of a degree; a drift of 1 deg
+#: at the end is 0.5 deg on average, about 1 % of net IMEP.
+CLOCK_DRIFT_MIN_DEG = 1.0
+CLOCK_DRIFT_SIGMAS = 4.0
+
+
+def _median_se_deg(res: FiredTdcResult) -> float:
+    """Standard error of the median offset of ``res``, deg (1.25 sigma / sqrt(n): a median's)."""
+    return 1.25 * res.std_deg / math.sqrt(max(res.n, 1))
+
+
+def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPressure],
+                        last_blocks: Sequence[CylinderPressure], cylinders: Sequence[int] | None,
+                        sample_rate_hz: float | None, fix: str, *,
+                        first: FiredTdcResult | None = None) -> str | None:
+    """A warning when the fired-cycle TDC of the last engine cycles lies more than
+    :data:`CLOCK_DRIFT_MIN_DEG` (and :data:`CLOCK_DRIFT_SIGMAS` standard errors) from that of the first,
+    else None (also when either estimate is unusable, or the two samples overlap).
+
+    The pressure is placed on the crank by time: an ADC whose sample clock runs ``e`` off the rate
+    it states (a rate entered wrong, two devices on unsynchronised crystals: tens of ppm) puts each
+    sample ``e t`` late, so every angle drifts by ``e`` times the crank angle turned since the start
+    (50 ppm: 14 deg after 32 s at 1500 rpm, net IMEP 35 % off at the end), while Pmax stays right.
+    The drift over the crank angle between the two samples gives ``e``. ``first``: :func:`fired_check`
+    of ``first_blocks``, when the caller has it already.
+    """
+    if not first_blocks or not last_blocks or last_blocks[0].theta0_deg <= first_blocks[-1].theta0_deg:
+        return None
+    a = first if first is not None else fired_check(geom, first_blocks, cylinders)
+    b = fired_check(geom, last_blocks, cylinders)
+    if a is None or b is None or a.usable() is not None or b.usable() is not None:
+        return None
+    drift_deg = b.offset_deg - a.offset_deg
+    se_deg = math.hypot(_median_se_deg(a), _median_se_deg(b))
+    if not (abs(drift_deg) > CLOCK_DRIFT_MIN_DEG and abs(drift_deg) > CLOCK_DRIFT_SIGMAS * se_deg):
+        return None
+    turned_deg = (float(np.mean([x.theta0_deg for x in last_blocks]))
+                  - float(np.mean([x.theta0_deg for x in first_blocks])))
+    # a later TDC estimate (offset down) means the samples sit later on the crank than they were taken
+    ppm = -1e6 * drift_deg / turned_deg
+    rate = (f" ({sample_rate_hz * (1 + 1e-6 * ppm):.8g} S/s for the stated {sample_rate_hz:.8g})"
+            if sample_rate_hz else "")
+    return (f"the pressure drifts against the crank: its fired-cycle TDC moves {-drift_deg:+.2f} deg (standard "
+            f"error {se_deg:.2f}) from the first engine cycles to the last, {turned_deg / CYCLE_DEG:.0f} cycles "
+            f"later, as if the ADC's clock ran {abs(ppm):.0f} ppm {'fast' if ppm > 0 else 'slow'} against the "
+            f"counters'{rate}: every angle, net IMEP and MFB drift with it, Pmax does not; check {fix}, or "
+            f"process it again with `--adc-clock-ppm {ppm:+.0f}`")

@@ -1,0 +1,69 @@
+"""An ADC whose sample clock runs off the rate it states (a rate entered wrong, two DAQ devices on
+unsynchronised crystals: tens of ppm) puts the pressure later and later on the crank: 50 ppm moved the
+angle of Pmax 4.3 deg in 10 s at 1500 rpm and net IMEP 23 % by the end (12 % on average), with Pmax
+right and no word said. ``process`` compares the fired-cycle TDC of the first engine cycles with that of
+the last and says how many ppm the clock is off, and ``--adc-clock-ppm`` processes the samples on the
+counters' clock; a recording without the error says nothing (against the simulator's truth and its
+``adc.clock_error_ppm``)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.process.offline import process_file
+from crankpress.recording import blocks as B
+from crankpress.recording.info import RecordingInfo
+from crankpress.recording.reader import open_recording
+
+FOUR = {"engine": {"bore_m": 0.0805, "stroke_m": 0.0882, "conrod_m": 0.1436, "compression_ratio": 10.3,
+                   "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)},
+        "crank_train": {"j0_kg_m2": 0.14}, "adc": {"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4", "p_man")}}
+
+
+def _theta_errors_deg(raw, derived) -> np.ndarray:
+    """Angle-of-Pmax error of every cylinder-cycle against the truth, in time order (deg)."""
+    truth = {(b.cycle, b.cylinder): b for _, _, b in open_recording(raw).iter_messages(["/truth/cycles"])
+             if isinstance(b, B.TruthCycle)}
+    got = [b for _, _, b in open_recording(derived).iter_messages(["/derived/cycles"])]
+    pairs = [(b, truth[(b.cycle, b.cylinder)]) for b in got if (b.cycle, b.cylinder) in truth]
+    assert len(pairs) >= 0.9 * len(got)
+    return np.array([b.theta_pmax_deg - t.theta_pmax_deg for b, t in pairs])
+
+
+@pytest.mark.parametrize(("engine", "rpm", "ppm"), [({}, 1500.0, 0.0), ({}, 1500.0, 50.0), (FOUR, 3000.0, -30.0)],
+                         ids=["3cyl-exact", "3cyl-50ppm-fast", "4cyl-30ppm-slow"])
+def test_a_drifting_adc_clock_is_measured_and_named(tmp_path, engine, rpm, ppm):
+    cfg = SimConfig().replace(**engine) if engine else SimConfig()
+    cfg = cfg.replace(adc={**engine.get("adc", {}), "clock_error_ppm": ppm})
+    raw, out = tmp_path / "raw.mcap", tmp_path / "out.mcap"
+    record(SimTestBed(cfg, speed_rpm=rpm, load_nm=15.0, cycles=130, seed=4), raw, progress=False)
+    summary = process_file(raw, out)
+    drift = [w for w in summary.warnings if "drifts against the crank" in w]
+    err = _theta_errors_deg(raw, out)
+    late = err[-20:].mean() - err[:20].mean()  # how far the angle of Pmax moved over the recording
+    if ppm == 0.0:
+        assert drift == []
+        assert abs(late) < 0.5
+        return
+    turned_deg = 130 * 720.0
+    assert abs(late) > 0.5 * 1e-6 * abs(ppm) * turned_deg  # the figures really drift (4 deg at 50 ppm)
+    assert len(drift) == 1, summary.warnings
+    found = re.search(r"ran (\d+) ppm (fast|slow)", drift[0].replace("\n", " "))
+    assert found is not None, drift[0]
+    assert found.group(2) == ("fast" if ppm > 0 else "slow")
+    measured_ppm = float(found.group(1)) * (1 if found.group(2) == "fast" else -1)
+    assert measured_ppm == pytest.approx(ppm, rel=0.15)
+    # processed again with the clock the warning names, the figures stay on the crank
+    again = tmp_path / "again.mcap"
+    assert f"--adc-clock-ppm {measured_ppm:+.0f}" in drift[0].replace("\n", " ")
+    summary = process_file(raw, again, adc_clock_ppm=measured_ppm)
+    assert [w for w in summary.warnings if "drifts against the crank" in w] == []
+    err = _theta_errors_deg(raw, again)
+    assert abs(err[-20:].mean() - err[:20].mean()) < 0.15 * abs(late)
+    assert RecordingInfo.from_recording(open_recording(again)).provenance["adc_clock_ppm"] == measured_ppm
