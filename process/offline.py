@@ -311,7 +311,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     runs = raw_runs(rec, raw, overlap=overlap, adc_clock_ppm=adc_clock_ppm)
     blocks = track_data(runs, bar, every_s=0.5)
-    from .tdc import PressureSample, clock_drift_warning, fired_check, stated_offset_warning
+    from .tdc import PressureSample, channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
     timed = config.with_pressure and config.kind != "angle"  # pressure placed on the crank by its time
@@ -329,9 +329,14 @@ def process_recording(src: str | Path, dst: str | Path, *,
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
     if timed:
-        indicated = config.cycles_config().indicated
+        cycles = config.cycles_config()
+        indicated = cycles.indicated
+        order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated,
+                                      [f"p_cyl{c}" for c in indicated])
+        if order is not None:
+            summary.warnings.append(order)
         first = fired_check(config.geometry, sample.blocks, indicated)
-        if check and config.tdc_offset_deg is not None:
+        if check and config.tdc_offset_deg is not None and order is None:
             warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
                                             f"crankpress tdc {src} --fired", fired=first)
             if warning is not None:

@@ -1163,3 +1163,81 @@ def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPre
             f"later, as if the ADC's clock ran {abs(ppm):.0f} ppm {'fast' if ppm > 0 else 'slow'} against the "
             f"counters'{rate}: every angle, net IMEP and MFB drift with it, Pmax does not; check {fix}, or "
             f"process it again with `--adc-clock-ppm {ppm:+.0f}`")
+
+
+#: The pressure channels' peaks, relative to each other, may lie this far from where the stated firing
+#: TDCs put them before the channel order is warned about, deg. Set before looking at data: cylinders
+#: differ in combustion phasing by a few degrees, a misfiring one peaks at TDC instead of 5-25 deg after
+#: it; the next firing TDC of another cylinder lies 720 / n deg away (90 on an eight-cylinder).
+CHANNEL_ORDER_TOLERANCE_DEG = 40.0
+#: A channel's peak counts when it rises this far above the median of its cycle (bar) and lies within
+#: CHANNEL_PEAK_SPREAD_DEG of the same angle in every cycle of the sample: a dead or noisy channel
+#: has no peak to place.
+CHANNEL_PEAK_RISE_BAR = 2.0
+CHANNEL_PEAK_SPREAD_DEG = 20.0
+
+
+def _wrap_360(x: float | np.ndarray) -> float | np.ndarray:
+    """``x`` wrapped into (-360, 360] deg (the engine cycle)."""
+    return CYCLE_DEG / 2 - np.mod(CYCLE_DEG / 2 - x, CYCLE_DEG)
+
+
+def channel_order_warning(blocks: Sequence[CylinderPressure], firing_tdc_deg: Sequence[float],
+                          cylinders: Sequence[int] | None, names: Sequence[str] | None = None) -> str | None:
+    """A warning when the pressure channels of ``blocks`` do not peak in the order the stated firing
+    TDCs give their cylinders, else None.
+
+    Each channel's peak is placed in every engine cycle of ``blocks`` (the first ones the chain kept)
+    and taken relative to the first channel's; the stated firing TDCs (``firing_tdc_deg`` of the
+    engine's cylinders, ``cylinders`` the cylinder of each column) give where they should lie. Combustion
+    phasing is about the same in every cylinder, so a channel further than
+    :data:`CHANNEL_ORDER_TOLERANCE_DEG` from its place is on another cylinder than its name says
+    (swapped at the amplifier), or the firing order is wrong; either way every per-cylinder figure is,
+    and the TDC offset estimated from such cycles too. Channels without a clear peak are left out;
+    fewer than two left: None.
+    """
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    first, step, p = cont
+    n, n_col = p.shape
+    cyls = list(cylinders or range(1, n_col + 1))
+    names = list(names or [f"p_cyl{c}" for c in cyls])
+    per = int(round(CYCLE_DEG / step))
+    peaks: dict[int, float] = {}
+    for col in range(n_col):
+        at: list[float] = []
+        for k0 in range(0, n - per + 1, per):
+            seg = p[k0:k0 + per, col]
+            if not np.all(np.isfinite(seg)) or not seg.max() - np.median(seg) > CHANNEL_PEAK_RISE_BAR:
+                continue
+            at.append(float(step * (first + k0 + int(np.argmax(seg)))))
+        if not at:
+            continue
+        rel = np.asarray(_wrap_360(np.asarray(at) - at[0])) + at[0]
+        if rel.max() - rel.min() <= CHANNEL_PEAK_SPREAD_DEG:
+            peaks[col] = float(np.median(rel))
+    if len(peaks) < 2:
+        return None
+    ref = min(peaks)
+    seen = {col: float(_wrap_360(peaks[col] - peaks[ref])) for col in sorted(peaks)}
+    stated = {col: float(_wrap_360(firing_tdc_deg[cyls[col] - 1] - firing_tdc_deg[cyls[ref] - 1])) for col in seen}
+    off = [col for col in seen if abs(float(_wrap_360(seen[col] - stated[col]))) > CHANNEL_ORDER_TOLERANCE_DEG]
+    if not off:
+        return None
+    base = firing_tdc_deg[cyls[ref] - 1]
+    implied = [float(np.mod(base + seen[col], CYCLE_DEG)) for col in seen]
+    even = CYCLE_DEG / len(firing_tdc_deg)
+    if all(abs(v / even - round(v / even)) * even <= 15.0 for v in implied):
+        implied = [float(np.mod(round(v / even) * even, CYCLE_DEG)) for v in implied]
+        order = "[" + ", ".join(f"{v:g}" for v in implied) + "]"
+    else:
+        order = "about [" + ", ".join(f"{v:.0f}" for v in implied) + "]"
+    listed = ", ".join(f"{names[col]} {np.mod(seen[col], CYCLE_DEG):.0f} deg after it (stated "
+                       f"{np.mod(stated[col], CYCLE_DEG):.0f})" for col in seen if col != ref)
+    whose = "cylinders " + ", ".join(str(cyls[col]) for col in seen)
+    return (f"the pressure channels do not peak in the stated firing order: after {names[ref]}'s peak, {listed} "
+            f"in the first engine cycles; either the channels are not on the cylinders their names say (swapped "
+            f"at the amplifier?) or the firing order is wrong (firing_tdc_deg of {whose} = {order} matches the "
+            "pressures): every per-cylinder figure is wrong until one is fixed, and no TDC offset can be measured "
+            "from these cycles")
