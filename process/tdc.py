@@ -53,9 +53,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
            "analyse_fired_cycle", "fired_tdc_from_pressure", "find_fired_tdc_offset", "FiredTdcResult",
-           "find_tdc_offset", "rejection_groups", "clock_drift_warning", "fired_check", "pressure_asymmetry",
-           "MOTORED_MAX_ASYMMETRY",
-           "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
+           "find_tdc_offset", "rejection_groups", "clock_drift_warning", "fired_check", "channel_order_warning",
+           "channel_order_problem", "pressure_asymmetry", "MOTORED_MAX_ASYMMETRY", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
 
 #: Half width of the analysed window around each TDC, deg.
 WINDOW_DEG = 60.0
@@ -779,6 +778,7 @@ class FiredTdcResult:
     mode: str | None = None
     speed_rpm: float | None = None
     soc_deg: float = math.nan  # median start of combustion found, deg after TDC
+    channel_order: str | None = None  # why the channels do not fit the firing order (channel_order_problem)
     method: str = ("polytropic compression fit before combustion (p = C V^-n + dp, "
                    f"TDC - {FIRED_WINDOW_START_DEG:g} deg to {SOC_MARGIN_DEG:g} deg before the start of combustion)")
 
@@ -814,6 +814,8 @@ class FiredTdcResult:
 
     def usable(self) -> str | None:
         """None when the estimate may be used, else why not."""
+        if self.channel_order is not None:
+            return "the pressure channels do not peak in the stated firing order (its warning says how they do)"
         if self.is_motored:
             return (f"the pressure shows motored cycles ({self.n_motored} of {self.n_classified} cylinder-cycles "
                     f"symmetric about their peak within {100 * MOTORED_MAX_ASYMMETRY:g} %): no combustion to fit; "
@@ -996,6 +998,11 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                        f"revolution excluded{': ' + skipped[0] if skipped else ''})")
     res = fired_tdc_from_pressure(config.geometry, *cont, cylinders=config.cylinders)
+    first, step, p_bar = cont
+    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                              config.cylinders)
+    if res.channel_order is not None:
+        res.warnings.append(res.channel_order)
     tp = info.test_point
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if res.mode is not None and (res.mode == "motored") != res.is_motored and res.n_classified:
@@ -1199,7 +1206,13 @@ def channel_order_warning(blocks: Sequence[CylinderPressure], firing_tdc_deg: Se
     cont = _continuous_pressure(blocks)
     if cont is None:
         return None
-    first, step, p = cont
+    return channel_order_problem(*cont, firing_tdc_deg, cylinders, names)
+
+
+def channel_order_problem(first: int, step: float, p: np.ndarray, firing_tdc_deg: Sequence[float],
+                          cylinders: Sequence[int] | None, names: Sequence[str] | None = None) -> str | None:
+    """:func:`channel_order_warning` of a continuous record (``first`` index, ``step`` deg, ``p`` bar of
+    shape (n, columns), NaN in its gaps: :func:`_continuous_pressure`)."""
     n, n_col = p.shape
     cyls = list(cylinders or range(1, n_col + 1))
     names = list(names or [f"p_cyl{c}" for c in cyls])

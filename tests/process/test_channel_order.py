@@ -47,3 +47,23 @@ def test_a_wrong_channel_order_is_named_with_the_order_the_pressures_show(tmp_pa
     assert not [w for w in summary.warnings if "disagrees with the fired-cycle estimate" in w]  # not the TDC
     summary = process_file(raw, tmp_path / "r.mcap", engine=right, engine_override=True)
     assert not [w for w in summary.warnings if "do not peak" in w or "disagrees" in w], summary.warnings
+
+
+def test_tdc_fired_measures_no_offset_from_channels_out_of_order(tmp_path):
+    """``crankpress tdc --fired`` on the same mistake wrote an offset of -120 deg (the estimate of cylinder
+    1's TDC from cycles of the wrong cylinders); it now says why it measures none."""
+    from crankpress.engine_description import load_engine
+    from crankpress.process.tdc import find_fired_tdc_offset
+
+    cfg = SimConfig()
+    raw, wrong = tmp_path / "raw.mcap", tmp_path / "wrong.toml"
+    record(SimTestBed(cfg, speed_rpm=1500.0, load_nm=15.0, cycles=24, seed=3), raw, progress=False)
+    _engine_file(wrong, cfg, (0.0, 480.0, 240.0))
+    res = find_fired_tdc_offset(raw, engine=load_engine(wrong))
+    assert res.channel_order is not None and "= [0, 240, 480] matches" in res.channel_order.replace("\n", " ")
+    assert "do not peak in the stated firing order" in (res.usable() or "")
+    right = tmp_path / "right.toml"
+    _engine_file(right, cfg, cfg.engine.firing_tdc_deg)
+    res = find_fired_tdc_offset(raw, engine=load_engine(right))
+    assert res.channel_order is None and res.usable() is None
+    assert abs(res.offset_deg - cfg.encoder.index_angle_deg) < 0.5
