@@ -728,6 +728,11 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=expected_offset_deg,
                             expected_offset_deg=expected_offset_deg, cylinders=getattr(config, "cylinders", None))
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
+    first, step, p_bar = cont
+    order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                  getattr(config, "cylinders", None))
+    if order is not None:  # each cylinder's window then holds another's peak: no TDC to measure
+        raise TdcError(f"{path}: {order}")
     if skipped:
         res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
     if res.mode is not None and res.mode != "motored":
@@ -1249,8 +1254,8 @@ def channel_order_problem(first: int, step: float, p: np.ndarray, firing_tdc_deg
     listed = ", ".join(f"{names[col]} {np.mod(seen[col], CYCLE_DEG):.0f} deg after it (stated "
                        f"{np.mod(stated[col], CYCLE_DEG):.0f})" for col in seen if col != ref)
     whose = "cylinders " + ", ".join(str(cyls[col]) for col in seen)
-    return (f"the pressure channels do not peak in the stated firing order: after {names[ref]}'s peak, {listed} "
-            f"in the first engine cycles; either the channels are not on the cylinders their names say (swapped "
+    return (f"the pressure channels do not peak in the stated firing order: after {names[ref]}'s peak, {listed}; "
+            f"either the channels are not on the cylinders their names say (swapped "
             f"at the amplifier?) or the firing order is wrong (firing_tdc_deg of {whose} = {order} matches the "
             "pressures): every per-cylinder figure is wrong until one is fixed, and no TDC offset can be measured "
             "from these cycles")

@@ -51,9 +51,10 @@ def test_a_wrong_channel_order_is_named_with_the_order_the_pressures_show(tmp_pa
 
 def test_tdc_fired_measures_no_offset_from_channels_out_of_order(tmp_path):
     """``crankpress tdc --fired`` on the same mistake wrote an offset of -120 deg (the estimate of cylinder
-    1's TDC from cycles of the wrong cylinders); it now says why it measures none."""
+    1's TDC from cycles of the wrong cylinders); it now says why it measures none, and so does
+    ``crankpress tdc`` on motored cycles."""
     from crankpress.engine_description import load_engine
-    from crankpress.process.tdc import find_fired_tdc_offset
+    from crankpress.process.tdc import TdcError, find_fired_tdc_offset, find_tdc_offset
 
     cfg = SimConfig()
     raw, wrong = tmp_path / "raw.mcap", tmp_path / "wrong.toml"
@@ -64,6 +65,11 @@ def test_tdc_fired_measures_no_offset_from_channels_out_of_order(tmp_path):
     assert "do not peak in the stated firing order" in (res.usable() or "")
     right = tmp_path / "right.toml"
     _engine_file(right, cfg, cfg.engine.firing_tdc_deg)
+    motored = tmp_path / "motored.mcap"  # `crankpress tdc` on motored cycles refuses alike
+    record(SimTestBed(cfg, speed_rpm=1000.0, cycles=16, seed=3, mode="motored"), motored, progress=False)
+    with pytest.raises(TdcError, match="do not peak in the stated firing order"):
+        find_tdc_offset(motored, engine=load_engine(wrong))
+    assert abs(find_tdc_offset(motored, engine=load_engine(right)).offset_deg - cfg.encoder.index_angle_deg) < 0.3
     res = find_fired_tdc_offset(raw, engine=load_engine(right))
     assert res.channel_order is None and res.usable() is None
     assert abs(res.offset_deg - cfg.encoder.index_angle_deg) < 0.5
