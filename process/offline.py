@@ -186,6 +186,15 @@ def read_blocks(rec: Recording, topics: Iterable[str], *, adc_clock_ppm: float =
         yield block
 
 
+def adc_clock_problem(adc_clock_ppm: float) -> str | None:
+    """Why ``adc_clock_ppm`` is not an ADC clock's error (beyond :data:`ADC_CLOCK_PPM_MAX`), else None."""
+    if math.isfinite(adc_clock_ppm) and abs(adc_clock_ppm) <= ADC_CLOCK_PPM_MAX:
+        return None
+    return (f"adc_clock_ppm = {adc_clock_ppm:g}: an ADC clock is off by at most {ADC_CLOCK_PPM_MAX:g} ppm "
+            "(crystals: tens of ppm); a larger error is a wrong sample rate: state the right one where the "
+            "recording was made or imported")
+
+
 def on_counter_clock(block: B.AnalogBlock, adc_clock_ppm: float) -> B.AnalogBlock:
     """``block`` with its sample rate as the counters' clock measures it: the stated rate times
     ``1 + adc_clock_ppm 1e-6`` (an ADC whose clock runs that many ppm fast), its time from that
@@ -521,10 +530,9 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
         cal = enc
-    if not (math.isfinite(adc_clock_ppm) and abs(adc_clock_ppm) <= ADC_CLOCK_PPM_MAX):
-        raise ValueError(f"adc_clock_ppm = {adc_clock_ppm:g}: an ADC clock is off by at most "
-                         f"{ADC_CLOCK_PPM_MAX:g} ppm (crystals: tens of ppm); a larger error is a wrong sample rate, "
-                         "state the right one where the recording was made or imported")
+    problem = adc_clock_problem(adc_clock_ppm)
+    if problem is not None:
+        raise ValueError(f"{src}: {problem}")
     plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes,
                        adc_clock_ppm=adc_clock_ppm)
     calibration_option = (("--encoder", encoder) if encoder is not None and info.chain == "encoder" else

@@ -960,9 +960,12 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
     from .coalesce import coalesce
-    from .offline import COALESCE_S, raw_topics, read_blocks
+    from .offline import COALESCE_S, adc_clock_problem, raw_topics, read_blocks
     from .pipeline import PipelineConfig, run
 
+    problem = adc_clock_problem(adc_clock_ppm)
+    if problem is not None:
+        raise TdcError(f"{path}: {problem}")
     rec = open_recording(path)
     info = RecordingInfo.from_recording(rec)
     try:

@@ -114,6 +114,15 @@ def add_overwrite(parser: argparse.ArgumentParser) -> None:
                         help="replace an existing output file (never one of the inputs)")
 
 
+def add_adc_clock_option(parser: argparse._ActionsContainer) -> None:
+    """``--adc-clock-ppm PPM``: the ADC's clock against the counters' (``process``, ``tdc``, ``batch``)."""
+    parser.add_argument("--adc-clock-ppm", type=float, default=0.0, metavar="PPM",
+                        help="the ADC's sample clock runs PPM ppm fast against the counters' (negative: slow), as "
+                             "`process` measures it when it warns that the pressure drifts against the crank: the "
+                             "samples are placed on the crank at the stated rate times 1 + PPM 1e-6 (also for "
+                             "estimating the TDC offset); a derived file stores it in its provenance (default 0)")
+
+
 def add_quiet(parser: argparse.ArgumentParser, help: str = "no progress bar") -> None:
     """``-q/--quiet``: no progress bar."""
     parser.add_argument("-q", "--quiet", action="store_true", help=help)

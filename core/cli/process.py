@@ -9,6 +9,7 @@ from pathlib import Path
 from ..recording.output import PROCESSED_TAG
 from .options import (
     FRACTION,
+    add_adc_clock_option,
     add_command,
     add_input,
     add_output,
@@ -176,11 +177,7 @@ def add_process(sub: argparse._SubParsersAction) -> None:
                         "the channel p_exh, else [pegging] exhaust_bar); absolute (an absolute sensor) or none (a "
                         "trace pegged already) keep the pressure as recorded; auto (default) = manifold when p_man "
                         "is recorded, else polytropic")
-    p.add_argument("--adc-clock-ppm", type=float, default=0.0, metavar="PPM",
-                   help="the ADC's sample clock runs PPM ppm fast against the counters' (negative: slow), as "
-                        "`process` measures it when it warns that the pressure drifts against the crank: the "
-                        "samples are placed on the crank at the stated rate times 1 + PPM 1e-6, also for "
-                        "estimating the TDC offset; stored in the derived file's provenance (default 0)")
+    add_adc_clock_option(p)
     p.add_argument("--one-thread", action="store_true",
                    help="read, process and write in one thread (default: the reading and the writing run in "
                         "threads of their own beside the processing; the derived file is the same)")
@@ -215,7 +212,8 @@ def run_process(args: argparse.Namespace) -> int:
 
     plan = plan_processing(args.file, encoder=args.encoder, tooth_calibration=args.tooth_calibration,
                            engine=args.engine, engine_override=args.engine_override, progress=not args.quiet,
-                           say=print, warn=functools.partial(print, file=sys.stderr), adc_clock_ppm=args.adc_clock_ppm)
+                           say=print, warn=functools.partial(print, file=sys.stderr),
+                           adc_clock_ppm=args.adc_clock_ppm)
     engine = plan.engine
     from .can_results import open_replay_bus
     from .viewer import block_listener, open_job_viewer

@@ -11,6 +11,7 @@ from .engine import add_engine_override
 from .options import (
     POSITIVE_FLOAT,
     POSITIVE_INT,
+    add_adc_clock_option,
     add_command,
     add_input,
     add_output,
@@ -71,6 +72,7 @@ def add_tdc(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fired", action="store_true",
                    help="estimate from fired cycles (the polytropic compression before combustion) instead of "
                         "motored ones; taken without it when the recording has no usable motored cycle but fired ones")
+    add_adc_clock_option(p)
     add_quiet(p)
 
 
@@ -190,11 +192,11 @@ def run_tdc(args: argparse.Namespace) -> int:
         try:
             res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=expected,
                                   step_deg=args.step, engine=engine, min_cycles=args.min_cycles,
-                                  progress=not args.quiet)
+                                  progress=not args.quiet, adc_clock_ppm=args.adc_clock_ppm)
         except TdcError as e:
             # the pressure decides (its symmetry about the peak), not the recording's mode
             fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2),
-                                        progress=not args.quiet)
+                                        progress=not args.quiet, adc_clock_ppm=args.adc_clock_ppm)
             if not fres.is_motored:
                 print(f"no usable motored cycle ({str(e).split(': ', 1)[-1][:160]}...): the pressure shows "
                       "combustion; estimating from the fired cycles")
@@ -204,13 +206,13 @@ def run_tdc(args: argparse.Namespace) -> int:
                       f"motored cycles put it near {fres.motored_offset_deg:+.1f} deg: searching there")
                 res = find_tdc_offset(args.file, calibration=cal, expected_offset_deg=fres.motored_offset_deg,
                                       step_deg=args.step, engine=engine, min_cycles=args.min_cycles,
-                                  progress=not args.quiet)
+                                      progress=not args.quiet, adc_clock_ppm=args.adc_clock_ppm)
             else:
                 raise
     if fired:
         if fres is None:
             fres = find_fired_tdc_offset(args.file, calibration=cal, engine=engine, step_deg=max(args.step, 0.2),
-                                        progress=not args.quiet)
+                                        progress=not args.quiet, adc_clock_ppm=args.adc_clock_ppm)
         print(format_fired_summary(fres, args.file, reference))
         why = fres.usable()
         if why is not None:

@@ -67,3 +67,20 @@ def test_a_drifting_adc_clock_is_measured_and_named(tmp_path, engine, rpm, ppm):
     err = _theta_errors_deg(raw, again)
     assert abs(err[-20:].mean() - err[:20].mean()) < 0.15 * abs(late)
     assert RecordingInfo.from_recording(open_recording(again)).provenance["adc_clock_ppm"] == measured_ppm
+
+
+def test_the_adc_clock_option_of_process_and_tdc(tmp_path, capsys):
+    """``process --adc-clock-ppm`` reaches the chain (stored in the derived file's provenance); a value no
+    crystal is off by is refused by ``process`` and ``tdc`` before anything is written, naming the limit."""
+    from crankpress.cli import main
+
+    raw, out = tmp_path / "raw.mcap", tmp_path / "out.mcap"
+    cfg = SimConfig().replace(adc={"clock_error_ppm": 40.0})
+    record(SimTestBed(cfg, speed_rpm=1500.0, load_nm=15.0, cycles=40, seed=2), raw, progress=False)
+    assert main(["process", str(raw), "--adc-clock-ppm", "40", "-o", str(out), "-q"]) == 0
+    assert RecordingInfo.from_recording(open_recording(out)).provenance["adc_clock_ppm"] == 40.0
+    assert "drifts against the crank" not in capsys.readouterr().out
+    for command in (["process", str(raw), "-o", str(tmp_path / "x.mcap")], ["tdc", str(raw), "--fired"]):
+        assert main([*command, "--adc-clock-ppm", "5000", "-q"]) != 0
+        assert "at most 1000 ppm" in capsys.readouterr().err
+    assert not (tmp_path / "x.mcap").exists()
