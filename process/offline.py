@@ -12,7 +12,6 @@ the processing in the calling thread (:mod:`crankpress.background`); the bytes w
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -30,6 +29,7 @@ from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, TOO
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
 from ..wording import factor, seconds
+from .adc import AdcCorrection, adc_correction
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
@@ -60,9 +60,6 @@ ENCODER_EDGE_LIST_ADVICE = ("for an encoder edge list, state glitch_us in its [e
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
 READ_AHEAD_RUNS = 1
-#: The largest ADC clock error ``process --adc-clock-ppm`` takes, ppm: quartz crystals are off by tens of
-#: ppm; beyond this the stated sample rate is wrong, not the clock.
-ADC_CLOCK_PPM_MAX = 1000.0
 
 
 @dataclass
@@ -169,9 +166,10 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 
-def read_blocks(rec: Recording, topics: Iterable[str], *, adc_clock_ppm: float = 0.0) -> Iterator[B.Block]:
-    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them; with
-    ``adc_clock_ppm``, the analogue blocks on the counters' clock (:func:`on_counter_clock`).
+def read_blocks(rec: Recording, topics: Iterable[str], *, adc: AdcCorrection | None = None) -> Iterator[B.Block]:
+    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them; the analogue ones
+    corrected by ``adc`` (:class:`~crankpress.process.adc.AdcCorrection`: the ADC's clock, the channels'
+    scalings an engine description states).
 
     Raises
     ------
@@ -181,31 +179,14 @@ def read_blocks(rec: Recording, topics: Iterable[str], *, adc_clock_ppm: float =
     for topic, _, block in rec.iter_messages(topics):
         if not isinstance(block, B.Block):
             raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__} is not a crankpress block")
-        if adc_clock_ppm and isinstance(block, B.AnalogBlock):
-            block = on_counter_clock(block, adc_clock_ppm)
+        if adc and isinstance(block, B.AnalogBlock):
+            block = adc.apply(block)
         yield block
 
 
-def adc_clock_problem(adc_clock_ppm: float) -> str | None:
-    """Why ``adc_clock_ppm`` is not an ADC clock's error (beyond :data:`ADC_CLOCK_PPM_MAX`), else None."""
-    if math.isfinite(adc_clock_ppm) and abs(adc_clock_ppm) <= ADC_CLOCK_PPM_MAX:
-        return None
-    return (f"adc_clock_ppm = {adc_clock_ppm:g}: an ADC clock is off by at most {ADC_CLOCK_PPM_MAX:g} ppm "
-            "(crystals: tens of ppm); a larger error is a wrong sample rate: state the right one where the "
-            "recording was made or imported")
-
-
-def on_counter_clock(block: B.AnalogBlock, adc_clock_ppm: float) -> B.AnalogBlock:
-    """``block`` with its sample rate as the counters' clock measures it: the stated rate times
-    ``1 + adc_clock_ppm 1e-6`` (an ADC whose clock runs that many ppm fast), its time from that
-    (``process --adc-clock-ppm``, what :func:`~crankpress.process.tdc.clock_drift_warning` measures)."""
-    rate_hz = block.sample_rate_hz * (1.0 + 1e-6 * adc_clock_ppm)
-    return replace(block, sample_rate_hz=rate_hz, time_s=block.first_sample / rate_hz)
-
-
 def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True,
-             adc_clock_ppm: float = 0.0) -> Iterator[Any]:
-    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`, with ``adc_clock_ppm``) coalesced into runs of
+             adc: AdcCorrection | None = None) -> Iterator[Any]:
+    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`, with ``adc``) coalesced into runs of
     :data:`COALESCE_S` seconds, as offline processing feeds them to the chain.
 
     With ``overlap``, they are read, decompressed, decoded and coalesced in a reader thread, at
@@ -214,7 +195,7 @@ def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True,
     """
     from .coalesce import coalesce
 
-    runs = coalesce(read_blocks(rec, topics, adc_clock_ppm=adc_clock_ppm), COALESCE_S)
+    runs = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
     if not overlap:
         return runs
     from ..background import ahead
@@ -292,8 +273,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
         (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
         the calling thread. The derived file's bytes are the same.
     adc_clock_ppm : float
-        The ADC's clock runs this many ppm fast against the counters' (:func:`on_counter_clock`):
-        its samples are placed on the crank by that rate; stored in the derived file's provenance.
+        The ADC's clock runs this many ppm fast against the counters': its samples are placed on the
+        crank by that rate (:class:`~crankpress.process.adc.AdcCorrection`, with the channel scalings the
+        engine description states); both are stored in the derived file's provenance.
     """
     from .derived import pressure_provenance, write_derived
     from .pipeline import PipelineConfig, run
@@ -307,7 +289,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
                                           pegging_method=pegging_method, **pipeline_options)
     desc = engine if engine is not None else info.engine
     note = engine_note or engine_provenance(info, engine)
+    adc = adc_correction(info, desc, adc_clock_ppm)
     source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
+    if adc.scalings:
+        source_metadata["sensors"] = adc.sensors_metadata(info.metadata.get("sensors"))
     t0_ns, t1_ns = rec.time_range_ns()
     duration = info.duration_s  # the recording's one duration; the derived file stores it
     total = duration if duration is not None else (t1_ns - t0_ns) / 1e9
@@ -318,7 +303,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    runs = raw_runs(rec, raw, overlap=overlap, adc_clock_ppm=adc_clock_ppm)
+    runs = raw_runs(rec, raw, overlap=overlap, adc=adc)
     blocks = track_data(runs, bar, every_s=0.5)
     from .tdc import PressureSample, channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
 
@@ -330,7 +315,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
-                                  **({"adc_clock_ppm": adc_clock_ppm} if adc_clock_ppm else {})},
+                                  **adc.provenance()},
                       overlap=overlap)
     finally:
         bar.close()
@@ -350,8 +335,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
                                             f"crankpress tdc {src} --fired", fired=first)
             if warning is not None:
                 summary.warnings.append(warning)
-        adc = info.metadata.get("sensors", {}).get("adc") if isinstance(info.metadata.get("sensors"), dict) else None
-        rate = adc.get("sample_rate_hz") if isinstance(adc, dict) else None
+        sensors = info.metadata.get("sensors")
+        adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
+        rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
         drift = clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
                                     float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
                                     "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters "
@@ -530,9 +516,9 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
         cal = enc
-    problem = adc_clock_problem(adc_clock_ppm)
-    if problem is not None:
-        raise ValueError(f"{src}: {problem}")
+    for line in adc_correction(info, desc, adc_clock_ppm,
+                               stated=f"--engine {engine}" if engine is not None else "the recording's engine").notes:
+        note(line, say)
     plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes,
                        adc_clock_ppm=adc_clock_ppm)
     calibration_option = (("--encoder", encoder) if encoder is not None and info.chain == "encoder" else

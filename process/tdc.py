@@ -709,7 +709,7 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     progress : bool
         Show a progress bar over the file (:func:`crankpress.progress.bar`).
     adc_clock_ppm : float
-        The ADC's clock against the counters' (:func:`~crankpress.process.offline.on_counter_clock`).
+        The ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
     Raises
     ------
@@ -954,20 +954,23 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
                           frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0) -> tuple:
     """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
     (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
-    a progress bar; ``adc_clock_ppm``: :func:`~crankpress.process.offline.read_blocks`'s."""
+    a progress bar; ``adc_clock_ppm`` and ``engine``'s channel scalings: the analogue blocks'
+    :func:`~crankpress.process.adc.adc_correction`."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
+    from .adc import adc_correction
     from .coalesce import coalesce
-    from .offline import COALESCE_S, adc_clock_problem, raw_topics, read_blocks
+    from .offline import COALESCE_S, raw_topics, read_blocks
     from .pipeline import PipelineConfig, run
 
-    problem = adc_clock_problem(adc_clock_ppm)
-    if problem is not None:
-        raise TdcError(f"{path}: {problem}")
     rec = open_recording(path)
     info = RecordingInfo.from_recording(rec)
+    try:
+        adc = adc_correction(info, engine if engine is not None else info.engine, adc_clock_ppm)
+    except ValueError as e:
+        raise TdcError(str(e)) from None
     try:
         topics = raw_topics(info)
     except ValueError as e:
@@ -978,7 +981,7 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     skipped: list[str] = []
     t0_ns, t1_ns = rec.time_range_ns()
     with bar((t1_ns - t0_ns) / 1e9, f"analysing {Path(path).name}", quiet=not progress) as shown:
-        raw = coalesce(read_blocks(rec, topics, adc_clock_ppm=adc_clock_ppm), COALESCE_S)
+        raw = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
         for d in run(track_data(raw, shown, every_s=0.5), config):
             if isinstance(d, B.CylinderPressure):
                 pressure.append(d)
@@ -992,7 +995,7 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
                           progress: bool = False, adc_clock_ppm: float = 0.0) -> FiredTdcResult:
     """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
     from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
-    the ADC's clock against the counters' (:func:`~crankpress.process.offline.on_counter_clock`).
+    the ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
     Raises
     ------

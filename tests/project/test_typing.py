@@ -83,6 +83,7 @@ ANNOTATED_MODULES = [
     "crankpress.acquire.sim.teeth_source",
     "crankpress.acquire.sim.testbed",
     "crankpress.process",
+    "crankpress.process.adc",
     "crankpress.process.angle_domain",
     "crankpress.process.batch",
     "crankpress.process.calibration",
