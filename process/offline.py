@@ -329,6 +329,11 @@ def process_recording(src: str | Path, dst: str | Path, *,
                                       [f"p_cyl{c}" for c in indicated])
         if order is not None:
             summary.warnings.append(order)
+        from .pegging import intake_bdc_warning
+
+        bdc = intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)
+        if bdc is not None:
+            summary.warnings.append(bdc)
         first = fired_check(config.geometry, sample.blocks, indicated)
         if check and config.tdc_offset_deg is not None and order is None:
             warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,

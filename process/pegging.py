@@ -461,3 +461,50 @@ def window_reason(cylinder: int, a_deg: float, b_deg: float, bad: int, ia: int, 
         if v.__class__ is str:
             return v
     return None
+
+
+#: The plausible pegged cylinder pressure at intake BDC, bar absolute: a throttled spark-ignition engine at
+#: idle holds 0.2-0.3 bar there, a turbocharged diesel at full load 3-4.5 bar. Outside 0.05-6 bar the
+#: pegging's reference is in another unit or scaling (kPa read as bar reads 100 times too much) or the
+#: trace's offset is wrong; set from those figures, before looking at data.
+INTAKE_BDC_RANGE_BAR = (0.05, 6.0)
+_INTAKE_BDC_ADVICE = {
+    "manifold": "check the unit and scaling of p_man, the reference (kPa read as bar reads 100 times too much; an "
+                "engine description's [sensors.p_man] unit_per_volt sets it)",
+    "fixed": "check [pegging] intake_bdc_bar",
+    "exhaust": "check the unit and scaling of p_exh, or [pegging] exhaust_bar",
+    "polytropic": "the polytropic fit put it there: check the compression ratio and the cylinder channel's gain",
+    "two_point": "the polytropic fit put it there: check the compression ratio and the cylinder channel's gain",
+    "absolute": "the trace is kept as recorded: check the channel's offset (unit_offset) and that its sensor is "
+                "absolute",
+    "none": "the trace is kept as recorded: check the channel's offset (unit_offset)",
+}
+
+
+def intake_bdc_warning(blocks: Sequence, firing_tdc_deg: Sequence[float], cylinders: Sequence[int],
+                       method: str) -> str | None:
+    """A warning when the pegged pressure at intake BDC (local -180 deg of each indicated cylinder; the
+    median over the cylinder-cycles of ``blocks``, :class:`~crankpress.recording.blocks.CylinderPressure`)
+    lies outside :data:`INTAKE_BDC_RANGE_BAR`, naming what to check for the pegging ``method``; else None.
+    Pmax and PMEP carry that offset (IMEP does not)."""
+    values: list[float] = []
+    for b in blocks:
+        n_rows = b.pressure_bar.shape[0]
+        for col, cyl in enumerate(cylinders):
+            first = math.ceil((b.theta0_deg - (firing_tdc_deg[cyl - 1] - 180.0)) / CYCLE_DEG)
+            bdc = firing_tdc_deg[cyl - 1] - 180.0 + CYCLE_DEG * first
+            while bdc <= b.theta0_deg + b.step_deg * (n_rows - 1):
+                i = int(round((bdc - b.theta0_deg) / b.step_deg))
+                if 0 <= i < n_rows and math.isfinite(b.pressure_bar[i, col]):
+                    values.append(float(b.pressure_bar[i, col]))
+                bdc += CYCLE_DEG
+    if not values:
+        return None
+    lo, hi = INTAKE_BDC_RANGE_BAR
+    level = float(np.median(values))
+    if lo <= level <= hi:
+        return None
+    advice = _INTAKE_BDC_ADVICE.get(method, "check the pegging and the channels' scaling")
+    return (f"the pegged cylinder pressure at intake BDC reads {level:.3g} bar absolute (the median of "
+            f"{len(values)} cylinder-cycles), where an intake holds {lo:g}-{hi:g} bar: {advice}; every Pmax and "
+            "PMEP is off by that offset (IMEP is not)")
