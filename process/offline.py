@@ -305,13 +305,13 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     runs = raw_runs(rec, raw, overlap=overlap, adc=adc)
     blocks = track_data(runs, bar, every_s=0.5)
-    from .tdc import PressureSample, channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
+    from .tdc import PressureSample
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
-    timed = config.with_pressure and config.kind != "angle"  # pressure placed on the crank by its time
-    check = check_tdc_offset and config.tdc_offset_deg is not None and timed
+    check = check_tdc_offset and config.tdc_offset_deg is not None and config.kind != "angle"
+    kept = (sample,) if config.with_pressure else ()
     try:
-        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if timed else ()))),
+        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *kept)),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
@@ -322,35 +322,38 @@ def process_recording(src: str | Path, dst: str | Path, *,
         close_runs = getattr(runs, "close", None)
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
-    if timed:
-        cycles = config.cycles_config()
-        indicated = cycles.indicated
-        order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated,
-                                      [f"p_cyl{c}" for c in indicated])
-        if order is not None:
-            summary.warnings.append(order)
-        from .pegging import intake_bdc_warning
+    if config.with_pressure:
+        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check))
+    summary.wall_s = time.perf_counter() - start
+    return summary
 
-        bdc = intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)
-        if bdc is not None:
-            summary.warnings.append(bdc)
+
+def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
+                    stated_offset: bool) -> list[str]:
+    """The warnings of the checks made on the first and last engine cycles the chain kept (``sample``,
+    :class:`~crankpress.process.tdc.PressureSample`): the channel order against the firing order, the
+    pegged pressure at intake BDC, and where the pressure is placed on the crank by its time (not an
+    angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock."""
+    from .pegging import intake_bdc_warning
+    from .tdc import channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
+
+    cycles = config.cycles_config()
+    indicated = cycles.indicated
+    order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated, [f"p_cyl{c}" for c in indicated])
+    found = [order, intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)]
+    if config.kind != "angle":
         first = fired_check(config.geometry, sample.blocks, indicated)
-        if check and config.tdc_offset_deg is not None and order is None:
-            warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
-                                            f"crankpress tdc {src} --fired", fired=first)
-            if warning is not None:
-                summary.warnings.append(warning)
+        if stated_offset and config.tdc_offset_deg is not None and order is None:
+            found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
+                                               f"crankpress tdc {src} --fired", fired=first))
         sensors = info.metadata.get("sensors")
         adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
         rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
-        drift = clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
-                                    float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
-                                    "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters "
-                                    "and the ADC on one clock", first=first)
-        if drift is not None:
-            summary.warnings.append(drift)
-    summary.wall_s = time.perf_counter() - start
-    return summary
+        found.append(clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
+                                         float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
+                                         "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the "
+                                         "counters and the ADC on one clock", first=first))
+    return [w for w in found if w is not None]
 
 
 # ---- one raw recording as `crankpress process` processes it (the command, `crankpress batch`) ----
