@@ -21,9 +21,10 @@ if TYPE_CHECKING:
 
 __all__ = ["ADC_CLOCK_PPM_MAX", "AdcCorrection", "adc_clock_problem", "adc_correction"]
 
-#: The largest ADC clock error taken, ppm: quartz crystals are off by tens of ppm; beyond this the
-#: stated sample rate is wrong, not the clock.
-ADC_CLOCK_PPM_MAX = 1000.0
+#: The largest ADC clock error taken, ppm (1 %): quartz crystals are off by tens of ppm, a rate rounded
+#: where it was entered by up to a few thousand; beyond this the stated sample rate is wrong, and it is
+#: stated right where the recording was made or imported.
+ADC_CLOCK_PPM_MAX = 10000.0
 #: The scaling keys of ``[sensors.<channel>]`` that processing applies.
 SCALING_KEYS = ("unit_per_volt", "unit_offset")
 
@@ -32,9 +33,9 @@ def adc_clock_problem(adc_clock_ppm: float) -> str | None:
     """Why ``adc_clock_ppm`` is not an ADC clock's error (beyond :data:`ADC_CLOCK_PPM_MAX`), else None."""
     if math.isfinite(adc_clock_ppm) and abs(adc_clock_ppm) <= ADC_CLOCK_PPM_MAX:
         return None
-    return (f"adc_clock_ppm = {adc_clock_ppm:g}: an ADC clock is off by at most {ADC_CLOCK_PPM_MAX:g} ppm "
-            "(crystals: tens of ppm); a larger error is a wrong sample rate: state the right one where the "
-            "recording was made or imported")
+    return (f"adc_clock_ppm = {adc_clock_ppm:g}: at most {ADC_CLOCK_PPM_MAX:g} ppm (1 %; crystals are off by tens "
+            "of ppm); a larger error is a wrong sample rate: state the right one where the recording was made or "
+            "imported")
 
 
 @dataclass(frozen=True)

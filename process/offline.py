@@ -323,17 +323,19 @@ def process_recording(src: str | Path, dst: str | Path, *,
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
     if config.with_pressure:
-        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check))
+        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check,
+                                                adc_clock_ppm=adc_clock_ppm))
     summary.wall_s = time.perf_counter() - start
     return summary
 
 
 def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
-                    stated_offset: bool) -> list[str]:
+                    stated_offset: bool, adc_clock_ppm: float = 0.0) -> list[str]:
     """The warnings of the checks made on the first and last engine cycles the chain kept (``sample``,
     :class:`~crankpress.process.tdc.PressureSample`): the channel order against the firing order, the
     pegged pressure at intake BDC, and where the pressure is placed on the crank by its time (not an
-    angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock."""
+    angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock (placed by
+    ``adc_clock_ppm`` already)."""
     from .pegging import intake_bdc_warning
     from .tdc import channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
 
@@ -352,7 +354,9 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
         found.append(clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
                                          float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
                                          "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the "
-                                         "counters and the ADC on one clock", first=first))
+                                         "counters and the ADC on one clock", first=first,
+                                         tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
+                                         applied_ppm=adc_clock_ppm))
     return [w for w in found if w is not None]
 
 

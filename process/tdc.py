@@ -34,7 +34,7 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -1051,6 +1051,9 @@ class PressureSample:
     n_cylinders: int = 1
     blocks: list = field(default_factory=list)
     tail: collections.deque = field(default_factory=collections.deque)
+    #: The kinematics that carry the first cycles, and the last few (the crank speed at their TDCs).
+    kinematics: list = field(default_factory=list)
+    kinematics_tail: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))
 
     @property
     def limit(self) -> int:
@@ -1058,8 +1061,13 @@ class PressureSample:
         return 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
 
     def __call__(self, block: object) -> None:
-        from ..recording.blocks import CylinderPressure
+        from ..recording.blocks import CylinderPressure, Kinematics
 
+        if isinstance(block, Kinematics):  # released after the pressure they carry: keep the first three
+            if len(self.kinematics) < 3:
+                self.kinematics.append(block)
+            self.kinematics_tail.append(block)
+            return
         if not isinstance(block, CylinderPressure):
             return
         if len(self.blocks) < self.limit:
@@ -1068,6 +1076,38 @@ class PressureSample:
         self.tail.append(block)
         if len(self.tail) > self.limit:
             self.tail.popleft()
+
+    def tdc_speed_ratio(self, geom: EngineGeometry, cylinders: Sequence[int] | None) -> float:
+        """The crank speed at the firing TDCs of the kept cycles over the mean speed between the first and
+        the last, 1 when not known: what turns a drift measured in crank degrees at TDC into one in time
+        (the crank turns slower through a firing TDC than on average: 2-3 % on a three-cylinder)."""
+        at_tdc = [w for blocks, kin in ((self.blocks, self.kinematics), (self.tail, self.kinematics_tail))
+                  if (w := _speed_at_tdcs_deg_s(geom, blocks, kin, cylinders)) is not None]
+        if len(at_tdc) != 2 or not self.blocks or not self.tail:
+            return 1.0
+        dt = float(np.mean([b.time_s for b in self.tail])) - float(np.mean([b.time_s for b in self.blocks]))
+        turned = float(np.mean([b.theta0_deg for b in self.tail])) - float(np.mean([b.theta0_deg for b in self.blocks]))
+        if not (dt > 0 and turned > 0):
+            return 1.0
+        return float(np.mean(at_tdc)) / (turned / dt)
+
+
+def _speed_at_tdcs_deg_s(geom: EngineGeometry, blocks: Sequence, kinematics: Sequence,
+                         cylinders: Sequence[int] | None) -> float | None:
+    """The mean crank speed at the firing TDCs of the indicated cylinders in ``blocks``' engine cycles,
+    from ``kinematics`` (deg/s); None where they do not cover them."""
+    found: list[float] = []
+    for b in blocks:
+        cyls = list(cylinders or range(1, b.pressure_bar.shape[1] + 1))
+        for cyl in cyls:
+            tdc = geom.firing_tdc_deg[cyl - 1]
+            angle = tdc + CYCLE_DEG * math.ceil((b.theta0_deg - tdc) / CYCLE_DEG)
+            for k in kinematics:
+                theta = (k.first_index + np.arange(len(k))) * k.step_deg + k.frame_offset_deg
+                if len(k) > 1 and theta[0] <= angle <= theta[-1]:
+                    found.append(math.degrees(float(np.interp(angle, theta, k.omega_rad_s))))
+                    break
+    return float(np.mean(found)) if found else None
 
 
 def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
@@ -1140,6 +1180,27 @@ CLOCK_DRIFT_MIN_DEG = 1.0
 CLOCK_DRIFT_SIGMAS = 4.0
 
 
+#: A fit of the last cycles that fails is made again where their peaks have moved to, when that is further
+#: than this from the first cycles' (the fit searches -25..+15 deg about the expected TDC), deg.
+PEAK_SHIFT_REFIT_DEG = 10.0
+
+
+def _peak_after_tdc_deg(geom: EngineGeometry, blocks: Sequence[CylinderPressure],
+                        cylinders: Sequence[int] | None) -> float | None:
+    """The median angle of the pressure peaks of ``blocks`` after their cylinders' firing TDCs, deg (every
+    engine cycle and column with a peak :data:`CHANNEL_PEAK_RISE_BAR` above its median); None without one."""
+    at: list[float] = []
+    for b in blocks:
+        cyls = list(cylinders or range(1, b.pressure_bar.shape[1] + 1))
+        for col, cyl in enumerate(cyls):
+            seg = b.pressure_bar[:, col]
+            if not np.all(np.isfinite(seg)) or not seg.max() - np.median(seg) > CHANNEL_PEAK_RISE_BAR:
+                continue
+            peak = b.theta0_deg + b.step_deg * int(np.argmax(seg))
+            at.append(float(_wrap_360(peak - geom.firing_tdc_deg[cyl - 1])))
+    return float(np.median(at)) if at else None
+
+
 def _median_se_deg(res: FiredTdcResult) -> float:
     """Standard error of the median offset of ``res``, deg (1.25 sigma / sqrt(n): a median's)."""
     return 1.25 * res.std_deg / math.sqrt(max(res.n, 1))
@@ -1148,7 +1209,8 @@ def _median_se_deg(res: FiredTdcResult) -> float:
 def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPressure],
                         last_blocks: Sequence[CylinderPressure], cylinders: Sequence[int] | None,
                         sample_rate_hz: float | None, fix: str, *,
-                        first: FiredTdcResult | None = None) -> str | None:
+                        first: FiredTdcResult | None = None, tdc_speed_ratio: float = 1.0,
+                        applied_ppm: float = 0.0) -> str | None:
     """A warning when the fired-cycle TDC of the last engine cycles lies more than
     :data:`CLOCK_DRIFT_MIN_DEG` (and :data:`CLOCK_DRIFT_SIGMAS` standard errors) from that of the first,
     else None (also when either estimate is unusable, or the two samples overlap).
@@ -1157,30 +1219,47 @@ def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPre
     it states (a rate entered wrong, two devices on unsynchronised crystals: tens of ppm) puts each
     sample ``e t`` late, so every angle drifts by ``e`` times the crank angle turned since the start
     (50 ppm: 14 deg after 32 s at 1500 rpm, net IMEP 35 % off at the end), while Pmax stays right.
-    The drift over the crank angle between the two samples gives ``e``. ``first``: :func:`fired_check`
-    of ``first_blocks``, when the caller has it already.
+    The drift over the crank angle between the two samples gives ``e``, divided by ``tdc_speed_ratio``
+    (:meth:`PressureSample.tdc_speed_ratio`: the drift is measured at TDC, where the crank turns slower
+    than on average). ``first``: :func:`fired_check` of ``first_blocks``, when the caller has it already;
+    ``applied_ppm``: the clock the samples were placed by already (``--adc-clock-ppm``), which the
+    warning adds to what it finds.
     """
+    from .adc import adc_clock_problem
+
     if not first_blocks or not last_blocks or last_blocks[0].theta0_deg <= first_blocks[-1].theta0_deg:
         return None
     a = first if first is not None else fired_check(geom, first_blocks, cylinders)
-    b = fired_check(geom, last_blocks, cylinders)
-    if a is None or b is None or a.usable() is not None or b.usable() is not None:
+    if a is None or a.usable() is not None:
         return None
-    drift_deg = b.offset_deg - a.offset_deg
+    b = fired_check(geom, last_blocks, cylinders)
+    shift_deg = 0.0
+    if b is None or b.usable() is not None:
+        # drifted beyond the fit's search range (hundreds of ppm): look again where the peaks have moved to
+        pa, pb = _peak_after_tdc_deg(geom, first_blocks, cylinders), _peak_after_tdc_deg(geom, last_blocks, cylinders)
+        if pa is None or pb is None or not abs(pb - pa) > PEAK_SHIFT_REFIT_DEG:
+            return None
+        step = last_blocks[0].step_deg
+        shift_deg = step * round((pb - pa) / step)
+        b = fired_check(geom, [replace(x, theta0_deg=x.theta0_deg - shift_deg) for x in last_blocks], cylinders)
+        if b is None or b.usable() is not None:
+            return None
+    drift_deg = b.offset_deg - shift_deg - a.offset_deg
     se_deg = math.hypot(_median_se_deg(a), _median_se_deg(b))
     if not (abs(drift_deg) > CLOCK_DRIFT_MIN_DEG and abs(drift_deg) > CLOCK_DRIFT_SIGMAS * se_deg):
         return None
     turned_deg = (float(np.mean([x.theta0_deg for x in last_blocks]))
                   - float(np.mean([x.theta0_deg for x in first_blocks])))
     # a later TDC estimate (offset down) means the samples sit later on the crank than they were taken
-    ppm = -1e6 * drift_deg / turned_deg
+    ppm = applied_ppm - 1e6 * drift_deg / turned_deg / (tdc_speed_ratio if tdc_speed_ratio > 0 else 1.0)
     rate = (f" ({sample_rate_hz * (1 + 1e-6 * ppm):.8g} S/s for the stated {sample_rate_hz:.8g})"
             if sample_rate_hz else "")
-    return (f"the pressure drifts against the crank: its fired-cycle TDC moves {-drift_deg:+.2f} deg (standard "
+    done = f" (with --adc-clock-ppm {applied_ppm:+g} applied)" if applied_ppm else ""
+    return (f"the pressure drifts against the crank{done}: its fired-cycle TDC moves {-drift_deg:+.2f} deg (standard "
             f"error {se_deg:.2f}) from the first engine cycles to the last, {turned_deg / CYCLE_DEG:.0f} cycles "
             f"later, as if the ADC's clock ran {abs(ppm):.0f} ppm {'fast' if ppm > 0 else 'slow'} against the "
-            f"counters'{rate}: every angle, net IMEP and MFB drift with it, Pmax does not; check {fix}, or "
-            f"process it again with `--adc-clock-ppm {ppm:+.0f}`")
+            f"counters'{rate}: every angle, net IMEP and MFB drift with it, Pmax does not; check {fix}"
+            + (f", or process it again with `--adc-clock-ppm {ppm:+.0f}`" if adc_clock_problem(ppm) is None else ""))
 
 
 #: The pressure channels' peaks, relative to each other, may lie this far from where the stated firing

@@ -4,7 +4,8 @@ angle of Pmax 4.3 deg in 10 s at 1500 rpm and net IMEP 23 % by the end (12 % on 
 right and no word said. ``process`` compares the fired-cycle TDC of the first engine cycles with that of
 the last and says how many ppm the clock is off, and ``--adc-clock-ppm`` processes the samples on the
 counters' clock; a recording without the error says nothing (against the simulator's truth and its
-``adc.clock_error_ppm``)."""
+``adc.clock_error_ppm``). At 1000 ppm (90 deg by the end) the last cycles lie beyond the fit's search
+range: they are fitted again where their peaks have moved to (it had said nothing, net IMEP 132 % off)."""
 
 from __future__ import annotations
 
@@ -36,8 +37,9 @@ def _theta_errors_deg(raw, derived) -> np.ndarray:
     return np.array([b.theta_pmax_deg - t.theta_pmax_deg for b, t in pairs])
 
 
-@pytest.mark.parametrize(("engine", "rpm", "ppm"), [({}, 1500.0, 0.0), ({}, 1500.0, 50.0), (FOUR, 3000.0, -30.0)],
-                         ids=["3cyl-exact", "3cyl-50ppm-fast", "4cyl-30ppm-slow"])
+@pytest.mark.parametrize(("engine", "rpm", "ppm"), [({}, 1500.0, 0.0), ({}, 1500.0, 50.0), (FOUR, 3000.0, -30.0),
+                                                    ({}, 1500.0, 1000.0)],
+                         ids=["3cyl-exact", "3cyl-50ppm-fast", "4cyl-30ppm-slow", "3cyl-1000ppm-beyond-the-fit"])
 def test_a_drifting_adc_clock_is_measured_and_named(tmp_path, engine, rpm, ppm):
     cfg = SimConfig().replace(**engine) if engine else SimConfig()
     cfg = cfg.replace(adc={**engine.get("adc", {}), "clock_error_ppm": ppm})
@@ -81,6 +83,6 @@ def test_the_adc_clock_option_of_process_and_tdc(tmp_path, capsys):
     assert RecordingInfo.from_recording(open_recording(out)).provenance["adc_clock_ppm"] == 40.0
     assert "drifts against the crank" not in capsys.readouterr().out
     for command in (["process", str(raw), "-o", str(tmp_path / "x.mcap")], ["tdc", str(raw), "--fired"]):
-        assert main([*command, "--adc-clock-ppm", "5000", "-q"]) != 0
-        assert "at most 1000 ppm" in capsys.readouterr().err
+        assert main([*command, "--adc-clock-ppm", "20000", "-q"]) != 0
+        assert "at most 10000 ppm" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
