@@ -69,6 +69,13 @@ def test_a_drifting_adc_clock_is_measured_and_named(tmp_path, engine, rpm, ppm):
     err = _theta_errors_deg(raw, again)
     assert abs(err[-20:].mean() - err[:20].mean()) < 0.15 * abs(late)
     assert RecordingInfo.from_recording(open_recording(again)).provenance["adc_clock_ppm"] == measured_ppm
+    # half of it applied: the warning names the total, not the rest
+    half = tmp_path / "half.mcap"
+    rest = [w for w in process_file(raw, half, adc_clock_ppm=measured_ppm / 2).warnings if "drifts" in w]
+    assert len(rest) == 1 and f"(with --adc-clock-ppm {measured_ppm / 2:+g} applied)" in rest[0]
+    total = re.search(r"ran (\d+) ppm (fast|slow)", rest[0].replace("\n", " "))
+    assert total is not None and float(total.group(1)) * (1 if total.group(2) == "fast" else -1) == pytest.approx(
+        ppm, rel=0.15)
 
 
 def test_the_adc_clock_option_of_process_and_tdc(tmp_path, capsys):
