@@ -25,7 +25,15 @@ from ..engine_description import EngineDescription, EngineSource
 from ..progress import bar as progress_bar
 from ..progress import track_data
 from ..recording import blocks as B
-from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, TOOTH_PREFIX, RecordingInfo, RecordingKind
+from ..recording.info import (
+    ADC_TOPIC,
+    ENCODER_TOPICS,
+    SOURCE_DURATION_KEY,
+    TOOTH_PREFIX,
+    RecordingInfo,
+    RecordingKind,
+    is_motored,
+)
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
 from ..wording import factor, seconds
@@ -84,6 +92,7 @@ class ProcessSummary:
     advice: str = ""  # what to change for this source when revolutions are excluded (exclusion_advice)
     warnings: list = field(default_factory=list)  # markers of the whole run (no_revolution, no_firing_tdc)
     phase: str = ""  # where the cycle phase came from, when not from the pressure (a cam)
+    motored: bool = False  # the recording is motored (test_point.mode): nothing fires, no misfire rated
 
     def add(self, d: B.Block) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
@@ -283,7 +292,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
     t0_ns, t1_ns = rec.time_range_ns()
     duration = info.duration_s  # the recording's one duration; the derived file stores it
     total = duration if duration is not None else (t1_ns - t0_ns) / 1e9
-    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info))
+    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info),
+                             motored=is_motored(info.test_point))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
@@ -769,12 +779,15 @@ def format_summary(s: ProcessSummary) -> str:
     if s.tdc_note:
         lines.append("  " + s.tdc_note)
     if s.pmax_bar:
-        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags, s.clipped, s.combustion, s.knock))
+        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags, s.clipped, s.combustion, s.knock,
+                                    motored=s.motored))
     if s.misfire_checks:
         from .misfire import misfire_lines
 
         lines.append("  misfires from the crank kinematics:")
         lines.extend("  " + line for line in misfire_lines(s.misfire_checks))
+    elif s.motored:
+        lines.append(f"  misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if s.phase:
         lines.append("  " + s.phase)
     for w in s.warnings:
@@ -817,9 +830,13 @@ def figure_warnings(s: ProcessSummary) -> list[str]:
     return [f"warning: cylinder-cycles flagged {flag.name}: {what[flag]}" for flag in flag_counts(s.flags)]
 
 
+#: What the summaries say of the misfire rating of a motored recording (it has none).
+MOTORED_NOT_RATED = "not rated (a motored recording: no cylinder fires)"
+
+
 def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
                    clipped: Sequence[tuple[int, float, float]] = (), combustion: Sequence[int] = (),
-                   knock: Sequence[tuple[float, float]] = ()) -> list[str]:
+                   knock: Sequence[tuple[float, float]] = (), *, motored: bool = False) -> list[str]:
     """The summary lines of the per-cycle figures: means and COVs over the cycles without a
     :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs (for
     ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
@@ -827,7 +844,9 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`), and how many cycles misfired or
     burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`; how many
     of them are flagged, whose heat release cannot be right either: a clipped trace reads as a partial burn), and
-    how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock)."""
+    how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock).
+    ``motored``: the recording is motored (``test_point.mode``), where no heat release is what is expected,
+    not a misfire: the line says that none burnt, or warns of those that did."""
     from ..recording.blocks import CombustionClass, CycleFlag
     from ..wording import fit, plural
     from .flags import cov_problem, flag_counts, saturation_warnings
@@ -844,7 +863,15 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     odd_classes = (CombustionClass.MISFIRE, CombustionClass.PARTIAL_BURN)
     odd = [f"{plural(classes.count(c), what)}" for c, what in zip(odd_classes, ("misfire", "partial burn"))
            if c in classes]
-    if odd:
+    if motored and classes:
+        burnt = sum(c in (CombustionClass.NORMAL, CombustionClass.PARTIAL_BURN) for c in classes)
+        if burnt:
+            lines.append(f"  warning: {burnt} of {plural(len(classes), 'cylinder-cycle')} of this motored recording "
+                         "burnt (from the heat release): is it motored (test_point.mode)?")
+        else:
+            lines.append(f"  combustion: none in {plural(len(classes), 'cylinder-cycle')}, as the recording is "
+                         "motored (from the heat release)")
+    elif odd:
         n_odd = sum(c in odd_classes for c in classes)
         n_flagged = sum(c in odd_classes and f != 0 for c, f in zip(classes, flags))
         among = "" if n_flagged == 0 else (f"; {'all' if n_flagged == n_odd else n_flagged} of them in flagged "

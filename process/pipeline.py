@@ -48,7 +48,14 @@ import numpy as np
 from ..engine import EngineGeometry
 from ..engine_description import PEGGING_METHODS, EngineDescription, corrected_firing_tdc_deg, index_angle_deg
 from ..recording import blocks as B
-from ..recording.info import CYLINDER_CHANNEL, EXHAUST_CHANNEL, MANIFOLD_CHANNEL, AngleAxis, RecordingInfo
+from ..recording.info import (
+    CYLINDER_CHANNEL,
+    EXHAUST_CHANNEL,
+    MANIFOLD_CHANNEL,
+    AngleAxis,
+    RecordingInfo,
+    is_motored,
+)
 from .angle_domain import angle_steps_deg, angle_stream, keep_block
 from .calibration import EncoderCalibration
 from .cam import CamConfig, CamState, cam_edges, cam_from_metadata, cam_phase_deg, cam_revolutions
@@ -144,6 +151,8 @@ class PipelineConfig:
     misfire : bool
         Rate every firing fired or misfired from the kinematics (:mod:`.misfire`, the
         ``MisfireCheck`` blocks; not on the angle path, which has no kinematics).
+        :meth:`for_recording` leaves it off on a motored recording (``test_point.mode``
+        ``"motored"``): nothing fires there, so there is no firing to rate.
 
     ``pressure`` and ``cycles``, when given, are used as they are; otherwise
     :meth:`pressure_config` and :meth:`cycles_config` build them from the engine and the
@@ -187,7 +196,8 @@ class PipelineConfig:
         tooth path processes pressure when the recording has ADC data and leaves the tooth
         beside the gap out of the angle map when the recording's source declares its edge
         unreliable (:attr:`RecordingInfo.skip_tooth_beside_gap`). The angle path takes the
-        recording's angle axis (:attr:`RecordingInfo.angle_axis`).
+        recording's angle axis (:attr:`RecordingInfo.angle_axis`). A motored recording
+        (``test_point.mode = "motored"``) has no misfire stage: no cylinder fires.
 
         Parameters
         ----------
@@ -225,7 +235,8 @@ class PipelineConfig:
             "kind": kind, "calibration": calibration, "geometry": desc.geometry, "pegging_method": method,
             "tdc_offset_deg": desc.tdc_offset_deg,
             "cylinder_tdc_offset_deg": desc.cylinder_tdc_offset_deg,
-            "counters": counter_origin_from_metadata(info.metadata), "adc_rails": adc_rails(info.metadata)}
+            "counters": counter_origin_from_metadata(info.metadata), "adc_rails": adc_rails(info.metadata),
+            "misfire": not is_motored(info.test_point)}
         fields.update({k: peg[k] for k in ("intake_bdc_bar", "polytropic_n", "exhaust_bar") if k in peg})
         if kind == "teeth":
             fields.update(with_pressure=info.has_adc, skip_tooth_beside_gap=info.skip_tooth_beside_gap,

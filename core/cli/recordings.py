@@ -113,7 +113,7 @@ def run_info(args: argparse.Namespace) -> int:
             raise RecordingError(f"{res.summary_line()}; recover it with "
                                  f"`crankpress recover {args.file} -o FIXED.mcap`")
         verified = len(res.chunks)
-    from ..recording.info import RecordingInfo
+    from ..recording.info import RecordingInfo, is_motored
     from ..wording import fit, plural, seconds
 
     rec = open_recording(args.file)
@@ -170,6 +170,11 @@ def run_info(args: argparse.Namespace) -> int:
     if any(t.topic == "/derived/cycles" for t in topics):
         print("per-cycle figures:")
         print("\n".join(_cycle_figure_lines(rec)))
+    if (any(t.topic == "/derived/cycles" for t in topics) and not any(t.topic == "/derived/misfire" for t in topics)
+            and is_motored(rec.metadata.get("test_point"))):
+        from ..process.offline import MOTORED_NOT_RATED
+
+        print(f"misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if any(t.topic == "/derived/misfire" for t in topics):
         from ..process.misfire import misfire_lines
         from ..recording.blocks import MisfireCheck
@@ -225,6 +230,7 @@ def _cycle_figure_lines(rec: Recording) -> list[str]:
     cylinder-cycles only (:func:`~crankpress.process.offline.format_figures`)."""
     from ..process.offline import format_figures
     from ..recording.blocks import CycleMetrics
+    from ..recording.info import is_motored
     from ..recording.reader import RecordingError
 
     try:
@@ -238,7 +244,8 @@ def _cycle_figure_lines(rec: Recording) -> list[str]:
     lines = [f"  {plural(len(cycles), 'cylinder-cycle')}"]
     lines += format_figures([c.pmax_bar for c in cycles], [c.imep_net_bar for c in cycles], [c.flags for c in cycles],
                             [(c.cylinder, c.saturation_fraction, c.pmax_sample_bar) for c in cycles],
-                            [c.combustion for c in cycles], [(c.knock_onset_deg, c.knock_mapo_bar) for c in cycles])
+                            [c.combustion for c in cycles], [(c.knock_onset_deg, c.knock_mapo_bar) for c in cycles],
+                            motored=is_motored(rec.metadata.get("test_point")))
     return lines
 
 

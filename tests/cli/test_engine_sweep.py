@@ -1,0 +1,51 @@
+"""Engines the defaults do not cover, end to end as a test-bed engineer runs them (record, process,
+info): a motored run is not rated for misfires (nothing fires) and its summaries say that no
+cylinder-cycle burnt, as it should, instead of counting every one a misfire."""
+
+from __future__ import annotations
+
+import pytest
+
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.cli import main
+from crankpress.process.offline import MOTORED_NOT_RATED, format_figures
+from crankpress.recording import blocks as B
+from crankpress.recording.reader import open_recording
+
+FOUR = SimConfig().replace(engine={"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)},
+                           adc={"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4", "p_man")})
+
+
+@pytest.mark.slow
+def test_motored_four_cylinder_rates_no_misfire(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bed4.toml").write_text(FOUR.to_toml(), encoding="utf-8")
+    assert main(["record", "--config", "bed4.toml", "--motored", "--rpm", "1000", "--cycles", "30", "-q",
+                 "-o", "m.mcap"]) == 0
+    truth = list(open_recording(tmp_path / "m.mcap").blocks("/truth/cycles"))
+    assert len(truth) > 100 and all(t.heat_j == 0.0 for t in truth)  # the simulator burnt nothing
+    capsys.readouterr()
+    assert main(["process", "m.mcap", "-q", "-o", "p.mcap"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    rec = open_recording(tmp_path / "p.mcap")
+    cycles = list(rec.blocks("/derived/cycles"))
+    assert len(cycles) >= 110
+    assert "/derived/misfire" not in {t.topic for t in rec.topics()}  # before: 9 of 107 firings rated misfires
+    assert f"misfires from the crank kinematics: {MOTORED_NOT_RATED}" in out
+    assert " misfires in " not in out and "misfire " not in out.replace("misfires from", "")
+    assert f"combustion: none in {len(cycles)} cylinder-cycles, as the recording is motored" in out
+    assert main(["info", "p.mcap"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert f"misfires from the crank kinematics: {MOTORED_NOT_RATED}" in out
+    assert f"combustion: none in {len(cycles)} cylinder-cycles, as the recording is motored" in out
+    assert " misfires in " not in out
+
+
+def test_motored_summary_warns_of_cycles_that_burnt():
+    normal, misfire = int(B.CombustionClass.NORMAL), int(B.CombustionClass.MISFIRE)
+    lines = " ".join(" ".join(format_figures([20.0] * 4, [-0.3] * 4, [0] * 4,
+                                             combustion=[misfire, normal, misfire, normal], motored=True)).split())
+    assert ("warning: 2 of 4 cylinder-cycles of this motored recording burnt (from the heat release): is it "
+            "motored (test_point.mode)?") in lines
+    fired = format_figures([20.0] * 4, [5.0] * 4, [0] * 4, combustion=[misfire, normal, normal, normal])
+    assert "  combustion: 1 misfire in 4 cylinder-cycles (from the heat release)" in fired
