@@ -38,6 +38,13 @@ def plural(count: int, singular: str, plural_form: str | None = None) -> str:
     return f"{count} {plural_form}"
 
 
+def span(lo: float, hi: float, fmt: str = ".0f") -> str:
+    """A range of values as read: ``1000-1600``, or one value where both ends read the same (``1000``, not
+    ``1000-1000``)."""
+    a, b = format(lo, fmt), format(hi, fmt)
+    return a if a == b else f"{a}-{b}"
+
+
 def factor(value: float, unit: str = "x") -> str:
     """A ratio with two significant figures below 10 and none lost above it: ``0.0043x``,
     ``0.43x``, ``8.2x``, ``114x``. A ratio that is not a finite number > 0 is ``-``."""

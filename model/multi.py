@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..conventions import speed_over_angle_rpm
+from ..wording import span
 from .workflow import Bundle, EstimatorKey, Split, split_counts
 
 if TYPE_CHECKING:
@@ -378,8 +379,9 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     rpm = cycle_speed_rpm(cs)
     bad = (rpm < lo * (1.0 - SPEED_MARGIN)) | (rpm > hi * (1.0 + SPEED_MARGIN))
     if bad.any():
-        reasons.append(f"{int(bad.sum())} of {len(cs)} cycles (mean speed {rpm[bad].min():.0f}-{rpm[bad].max():.0f} "
-                       f"rpm) lie outside the trained speed range {lo:.0f}-{hi:.0f} rpm")
+        trained_rpm = f"speed {lo:.0f} rpm" if span(lo, hi) == f"{lo:.0f}" else f"speed range {span(lo, hi)} rpm"
+        reasons.append(f"{int(bad.sum())} of {len(cs)} cycles (mean speed {span(rpm[bad].min(), rpm[bad].max())} "
+                       f"rpm) lie outside the trained {trained_rpm}")
         flags |= bad
     load, known = recording_load_nm(cs), validity.get("load_nm")
     if load is not None and known:

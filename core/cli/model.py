@@ -392,8 +392,10 @@ def validity_text(validity: dict[str, Any]) -> str:
     """``trained at 1000-1600 rpm, 10-20 Nm``."""
     lo, hi = validity["speed_rpm"]
     load = validity.get("load_nm")
-    loads = "load unknown" if not load else f"{load[0]:g} Nm" if load[0] == load[1] else f"{load[0]:g}-{load[1]:g} Nm"
-    return f"trained at {lo:.0f}-{hi:.0f} rpm, {loads}"
+    from ..wording import span
+
+    loads = "load unknown" if not load else f"{span(load[0], load[1], 'g')} Nm"
+    return f"trained at {span(lo, hi)} rpm, {loads}"
 
 
 def print_point_tables(files: Sequence[str | Path], sets: Sequence[CycleSet], counts: Sequence[int],

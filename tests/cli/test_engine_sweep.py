@@ -49,3 +49,26 @@ def test_motored_summary_warns_of_cycles_that_burnt():
             "motored (test_point.mode)?") in lines
     fired = format_figures([20.0] * 4, [5.0] * 4, [0] * 4, combustion=[misfire, normal, normal, normal])
     assert "  combustion: 1 misfire in 4 cylinder-cycles (from the heat release)" in fired
+
+
+@pytest.mark.slow
+def test_a_model_of_one_speed_reads_it_once(tmp_path):
+    """A model trained on one recording of a motored 4-cylinder (its speed held to 0.1 rpm): `train`
+    printed 'trained at 1000-1000 rpm', and `evaluate` at 700 rpm 'the trained speed range 1000-1000 rpm'."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+    from crankpress.cli.model import validity_text
+    from crankpress.model.multi import outside_range
+    from crankpress.process.dataset import load_cycles
+    from crankpress.process.offline import process_recording
+
+    assert validity_text({"speed_rpm": [999.8, 1000.3], "load_nm": [-18.158, -18.158]}) == (
+        "trained at 1000 rpm, -18.158 Nm")
+    assert validity_text({"speed_rpm": [1000.0, 1600.0], "load_nm": [10.0, 20.0]}) == (
+        "trained at 1000-1600 rpm, 10-20 Nm")
+    record(SimTestBed(FOUR, speed_rpm=700.0, cycles=12, seed=2, mode="motored"), tmp_path / "m.mcap", progress=False)
+    process_recording(tmp_path / "m.mcap", tmp_path / "p.mcap", progress=False)
+    cs = load_cycles(tmp_path / "p.mcap")
+    flags, reasons = outside_range({"speed_rpm": [999.8, 1000.3]}, cs)
+    assert flags.all() and len(reasons) == 1
+    assert reasons[0] == f"{len(cs)} of {len(cs)} cycles (mean speed 700 rpm) lie outside the trained speed 1000 rpm"
