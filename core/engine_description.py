@@ -92,6 +92,17 @@ class EngineFileError(ValueError):
     the file, the table and the key and says what is valid."""
 
 
+def _firing_order_comment(firing_tdc_deg: Sequence[float]) -> str:
+    """The comment beside ``firing_tdc_deg`` in a written description: the same TDCs as a ``firing_order``
+    where the cylinders fire evenly (``[1, 3, 4, 2]`` for ``[0, 540, 180, 360]``), else that only the
+    angles can say it."""
+    tdc = [float(t) % CYCLE_DEG for t in firing_tdc_deg]
+    order = sorted(range(len(tdc)), key=lambda c: tdc[c])
+    if all(abs(tdc[c] - CYCLE_DEG * i / len(tdc)) < 1e-9 for i, c in enumerate(order)):
+        return f"or firing_order = [{', '.join(str(c + 1) for c in order)}]: position i fires at 720 i / n"
+    return "fires unevenly: only the angles say it (a firing_order puts position i at 720 i / n)"
+
+
 def firing_order_to_tdc_deg(firing_order: Iterable[int]) -> tuple[float, ...]:
     """Firing TDC of each cylinder (cylinder 1 first), deg, from a firing order.
 
@@ -383,7 +394,7 @@ class EngineDescription:
             f"conrod_mm = {_mm(g.conrod_m)}           # between pin centres",
             f"compression_ratio = {g.compression_ratio!r}      # geometric, (V_s + V_c) / V_c",
             f"cylinders = {g.n_cylinders}",
-            f"firing_tdc_deg = [{tdc}]   # or firing_order = [1, 2, 3]: position i fires at 720 i / n",
+            f"firing_tdc_deg = [{tdc}]   # {_firing_order_comment(g.firing_tdc_deg)}",
             (f"tdc_offset_deg = {float(self.tdc_offset_deg)!r}" if self.tdc_offset_deg is not None else
              "# tdc_offset_deg = 0.0") + "               # the 1 ppr index edge (encoder) or the "
             "reference tooth (wheel)",

@@ -72,3 +72,24 @@ def test_a_model_of_one_speed_reads_it_once(tmp_path):
     flags, reasons = outside_range({"speed_rpm": [999.8, 1000.3]}, cs)
     assert flags.all() and len(reasons) == 1
     assert reasons[0] == f"{len(cs)} of {len(cs)} cycles (mean speed 700 rpm) lie outside the trained speed 1000 rpm"
+
+
+@pytest.mark.parametrize("tdc, comment", [
+    ((0.0, 540.0, 180.0, 360.0), "# or firing_order = [1, 3, 4, 2]: position i fires at 720 i / n"),
+    ((0.0, 144.0, 576.0, 288.0, 432.0), "# or firing_order = [1, 2, 4, 5, 3]: position i fires at 720 i / n"),
+    ((0.0, 180.0), "# fires unevenly: only the angles say it"),
+])
+def test_a_written_description_names_its_own_firing_order(tmp_path, tdc, comment):
+    """`crankpress tdc` of a 4-cylinder wrote 'firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]   # or firing_order =
+    [1, 2, 3]', the template's three-cylinder order beside a four-cylinder's angles."""
+    from crankpress.engine_description import load_engine
+
+    path = tmp_path / "e.toml"
+    path.write_text(f"[engine]\ncylinders = {len(tdc)}\nfiring_tdc_deg = {list(tdc)}\n", encoding="utf-8")
+    text = load_engine(path).to_toml()
+    line = next(ln for ln in text.splitlines() if ln.startswith("firing_tdc_deg"))
+    assert comment in line
+    if "firing_order = [" in comment:  # the order given instead of the angles says the same
+        order = comment.split("firing_order = ")[1].split(":")[0]
+        path.write_text(f"[engine]\ncylinders = {len(tdc)}\nfiring_order = {order}\n", encoding="utf-8")
+        assert load_engine(path).geometry.firing_tdc_deg == pytest.approx(tdc)
