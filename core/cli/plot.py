@@ -162,8 +162,8 @@ def operating_point(metadata: dict, measured_rpm: float | None = None) -> str:
     elif measured_rpm is not None:
         parts.append(f"{measured_rpm:.0f} rpm measured")
     load = tp.get("load_nm")
-    if isinstance(load, (int, float)):
-        parts.append(f"{load:g} Nm")
+    if isinstance(load, (int, float)):  # four digits: a motored run's brake torque is stored to six (-5.91803)
+        parts.append(f"{load:.4g} Nm")
     if tp.get("mode") == "motored":
         parts.append("motored")
     return ", ".join(parts)

@@ -93,3 +93,13 @@ def test_a_written_description_names_its_own_firing_order(tmp_path, tdc, comment
         order = comment.split("firing_order = ")[1].split(":")[0]
         path.write_text(f"[engine]\ncylinders = {len(tdc)}\nfiring_order = {order}\n", encoding="utf-8")
         assert load_engine(path).geometry.firing_tdc_deg == pytest.approx(tdc)
+
+
+def test_a_motored_plot_title_gives_its_torque_to_four_digits():
+    """A motored single cylinder's brake torque (the dynamometer drives it) is stored as -5.91803 N m;
+    the plot titles read '1000 rpm, -5.91803 Nm, motored'."""
+    from crankpress.cli.plot import operating_point
+
+    tp = {"speed_rpm": 1000.0, "load_nm": -5.91803, "mode": "motored"}
+    assert operating_point({"test_point": tp}) == "1000 rpm, -5.918 Nm, motored"
+    assert operating_point({"test_point": {"speed_rpm": 1500.0, "load_nm": 12.5}}) == "1500 rpm, 12.5 Nm"
