@@ -66,6 +66,8 @@ MOTORED_MODE = "motored"
 def is_motored(test_point: object) -> bool:
     """Whether a recording's ``test_point`` metadata section says it is motored (no cylinder fires)."""
     return isinstance(test_point, dict) and test_point.get("mode") == MOTORED_MODE
+
+
 #: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
 #: holds the duration of the raw recording it was derived from, s.
 SOURCE_DURATION_KEY = "source_duration_s"
