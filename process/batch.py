@@ -44,7 +44,7 @@ __all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task"
            "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
            "DERIVED_DIR",
            "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
-           "ALLOWED_FAILURES", "check_shared_inputs"]
+           "ALLOWED_FAILURES", "check_shared_inputs", "check_writable"]
 
 #: The manifests' folder under ``out`` (one JSON file a recording, written last).
 MANIFEST_DIR = ".crankpress-batch"
@@ -490,6 +490,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         twice = sorted({k for k in keys if keys.count(k) > 1})
         raise ValueError(f"two inputs have the key {twice[0]} (the same path but for the suffix); rename one")
     out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)  # before the cluster starts: not one failure a recording, then no summary
     summary = BatchSummary(scheduler=address or f"local:{n_workers}")
     with _client(address, n_workers, warm) as client:
         summary.startup_s = time.perf_counter() - start
@@ -567,6 +568,27 @@ def check_shared_inputs(*, encoder: Path | None = None, tooth_calibration: Path 
         ToothCalibration.load(tooth_calibration)
     if engine is not None:
         load_engine(engine)
+
+
+def check_writable(out: Path) -> None:
+    """Whether the batch can write into the folder ``out``: a file created there and removed again.
+
+    Raises
+    ------
+    ValueError
+        ``out`` is read-only (a read-only mount, no write permission, a full disk), naming ``--out``
+        and the system's reason.
+    """
+    from ..recording.output import temp_name
+
+    probe = out / temp_name("crankpress-batch-probe", os.urandom(4).hex(), hidden=True)
+    try:
+        probe.open("xb").close()
+    except OSError as exc:
+        raise BatchError(f"--out {out}: cannot write into this folder ({exc.strerror or exc}); crankpress batch "
+                         "writes the derived recordings, the table and its manifests there: give a folder you "
+                         "can write to") from None
+    probe.unlink(missing_ok=True)
 
 
 def _forget(job: BatchJob) -> None:

@@ -3,12 +3,15 @@ does not import dask (every command's start-up is measured)."""
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+from helpers.machine import load_factor
 
 from crankpress.cli import main
 from crankpress.cli.batch import expand_inputs
@@ -61,3 +64,47 @@ def test_the_parser_does_not_import_dask():
             f"print(sorted(m for m in {heavy} if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """An existing folder nobody may write into: mode 0o555, and (for root, whom modes do not stop) a
+    read-only bind mount of it; skipped where neither can be had."""
+    folder = tmp_path / "results"
+    folder.mkdir()
+    folder.chmod(0o555)
+    mounted = False
+    if os.access(folder, os.W_OK):  # root
+        res = subprocess.run(["mount", "--bind", "-o", "ro", str(folder), str(folder)], capture_output=True)
+        mounted = res.returncode == 0
+        if not mounted:
+            folder.chmod(0o755)
+            pytest.skip("running as root without a read-only mount: no folder here refuses a write")
+    try:
+        yield folder
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(folder)], check=True)
+        folder.chmod(0o755)
+
+
+def test_a_read_only_out_folder_is_refused_before_the_cluster_starts(tmp_path, read_only_folder, capsys):
+    """Before: the cluster started, every recording failed with "OSError: [Errno 30] Read-only file system:
+    '.../derived'", and the batch ended in an error naming a temporary file (`.failures.parquet.<token>.partial`)
+    without its summary. Now: one error naming --out, before any worker starts."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+
+    src = tmp_path / "runs" / "p 1500 ü.mcap"
+    src.parent.mkdir()
+    record(SimTestBed(speed_rpm=1500, load_nm=12, cycles=3, seed=2), src, progress=False)
+    started = time.perf_counter()
+    assert main(["batch", str(src), "--out", str(read_only_folder), "--scheduler", "local:1", "-q"]) == 2
+    elapsed_s = time.perf_counter() - started
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: --out {read_only_folder}: cannot write into this folder"), err
+    assert "give a folder you can write to" in err[0] and ".partial" not in err[0]
+    assert "failed:" not in captured.out
+    assert sorted(p.name for p in read_only_folder.iterdir()) == []
+    assert elapsed_s < 5.0 * load_factor()  # no cluster was started (it takes 5-20 s here)
