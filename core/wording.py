@@ -5,6 +5,8 @@
   precision it deserves (``0.43x``, ``8.2x``, ``114x``); never ``0x``.
 * :func:`seconds` - a duration of data or of wall clock (``0.0530 s``, ``2.85 s``, ``48.0 s``,
   ``3 min 12 s``); never ``0.0 s`` for a duration that is not nothing.
+* :func:`shell_word` - a path (or any argument) as it is typed into the command a message
+  advises, quoted when it holds spaces or other characters a shell would split or expand.
 * :data:`MAX_LINE_CHARS` - the widest line a command prints (tables wrap or split to fit);
   :func:`fit` wraps a line of text to it.
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 import math
 import textwrap
 
-__all__ = ["MAX_LINE_CHARS", "plural", "factor", "seconds", "fit"]
+__all__ = ["MAX_LINE_CHARS", "plural", "factor", "seconds", "fit", "shell_word"]
 
 #: The widest line any command prints, in characters.
 MAX_LINE_CHARS = 100
@@ -83,3 +85,13 @@ def fit(line: str) -> str:
     wrapped = textwrap.wrap(text, MAX_LINE_CHARS, initial_indent=indent, subsequent_indent=indent + "  ",
                             break_long_words=False, break_on_hyphens=False)
     return "\n".join(wrapped).replace(_KEEP, " ")
+
+
+def shell_word(arg: object) -> str:
+    """``arg`` (a path, an option value) as one word of a shell command line: itself when it is
+    safe as it is, else quoted, so that a command a message advises can be pasted as it is printed
+    (``shell_word("day 1/run.mcap")`` is ``"'day 1/run.mcap'"``, ``shell_word("run.mcap")`` is
+    ``"run.mcap"``)."""
+    import shlex
+
+    return shlex.quote(str(arg))

@@ -28,7 +28,7 @@ from ..recording import blocks as B
 from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, TOOTH_PREFIX, RecordingInfo, RecordingKind
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
-from ..wording import factor, seconds
+from ..wording import factor, seconds, shell_word
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
@@ -309,7 +309,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
             close_runs()
     if check and config.tdc_offset_deg is not None:
         warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks,
-                                        config.cycles_config().indicated, f"crankpress tdc {src} --fired")
+                                        config.cycles_config().indicated, f"crankpress tdc {shell_word(src)} --fired")
         if warning is not None:
             summary.warnings.append(warning)
     summary.wall_s = time.perf_counter() - start

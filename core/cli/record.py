@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..wording import factor, seconds
+from ..wording import factor, seconds, shell_word
 from .engine import add_engine_option
 from .options import (
     FINITE_FLOAT,
@@ -362,7 +362,7 @@ def run_record(args: argparse.Namespace) -> int:
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
-    print(f"next: crankpress info {out}")
+    print(f"next: crankpress info {shell_word(out)}")
     return say_interrupted(out, summary, stopped)
 
 
@@ -504,7 +504,7 @@ def run_import(args: argparse.Namespace) -> int:
     notes = getattr(source, "notes", None)  # what a mapped file's import decided (time column, edge lists, glitches)
     for line in notes() if callable(notes) else ():
         print(fit("  " + line))
-    print(f"next: crankpress info {args.output}")
+    print(f"next: crankpress info {shell_word(args.output)}")
     return 0
 
 

@@ -7,6 +7,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING, Any
 
+from ..wording import shell_word
 from .options import add_command, add_input, add_write_options, beside_input, output_or_default
 
 #: The default name's tag of ``recover``: ``x.mcap`` -> ``x_recovered.mcap``.
@@ -83,12 +84,12 @@ def _print_damage(res: ScanResult) -> None:
         print(fit(f"recover would keep the first file's {plural(len(first), 'intact chunk')} "
                   f"({plural(sum(c.messages for c in first), 'message')}) and, with --split, write each further "
                   "file to its own:"))
-        print(f"  crankpress recover {res.path} -o FIXED.mcap --split")
+        print(f"  crankpress recover {shell_word(res.path)} -o FIXED.mcap --split")
         return
     print(fit(f"recover would keep {len(res.kept_chunks)} of {plural(len(res.chunks), 'chunk')} "
               f"({plural(res.kept_messages(), 'message')}), {plural(len(res.metadata), 'metadata record')}, "
               f"{plural(len(res.attachments), 'attachment')}:"))
-    print(f"  crankpress recover {res.path} -o FIXED.mcap")
+    print(f"  crankpress recover {shell_word(res.path)} -o FIXED.mcap")
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -111,7 +112,7 @@ def run_info(args: argparse.Namespace) -> int:
             else:
                 _print_damage(res)
             raise RecordingError(f"{res.summary_line()}; recover it with "
-                                 f"`crankpress recover {args.file} -o FIXED.mcap`")
+                                 f"`crankpress recover {shell_word(args.file)} -o FIXED.mcap`")
         verified = len(res.chunks)
     from ..recording.info import RecordingInfo
     from ..wording import fit, plural, seconds

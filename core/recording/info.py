@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..engine_description import DEFAULT_ORIGIN, EngineDescription, EngineSource
+from ..wording import shell_word
 
 if TYPE_CHECKING:
     from .reader import Recording
@@ -446,4 +447,4 @@ def missing_data(path: str | Path, topics: set[str], what: str, topic: str, *,
     if any(t.startswith("/derived/") for t in topics):
         return (f"{head}; it was processed without cylinder pressure (no pressure channel, or a motored "
                 "recording); process a recording with pressure channels (`crankpress process`)")
-    return f"{head}; it is a raw recording: process it first (`crankpress process {Path(path).name}`)"
+    return f"{head}; it is a raw recording: process it first (`crankpress process {shell_word(path)}`)"

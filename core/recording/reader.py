@@ -41,6 +41,7 @@ from zstandard import ZstdError
 
 from .. import FORMAT_VERSION
 from ..documents import loads_json
+from ..wording import shell_word
 from . import codec
 from .recorder import ROOT_METADATA, SECTION_PREFIX
 from .schema import PACKAGE
@@ -457,7 +458,7 @@ def open_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
     if not complete and not allow_incomplete:
         raise IncompleteRecordingError(
             f"{path}: the recording was cut off before it was finished (no summary at the "
-            f"end); run `crankpress recover {path} -o FIXED.mcap` to rewrite it whole"
+            f"end); run `crankpress recover {shell_word(path)} -o FIXED.mcap` to rewrite it whole"
         )
     summary = None
     if complete:
@@ -487,5 +488,5 @@ def _final_sections(path: Path, known: dict[str, Any]) -> tuple[dict[str, Any], 
                 found[section] = loads_json(record.metadata["json"])
     except (McapError, EOFError, ValueError, KeyError, StopIteration, AttributeError) as exc:
         raise RecordingError(f"{path}: a metadata record at the end cannot be read ({exc}); recover the file with "
-                             f"`crankpress recover {path} -o FIXED.mcap`") from exc
+                             f"`crankpress recover {shell_word(path)} -o FIXED.mcap`") from exc
     return found, summary

@@ -218,7 +218,7 @@ def test_default_outputs_beside_the_input(files, tmp_path, capsys):
 
 def test_refusals(files, tmp_path, capsys):
     assert main(["export", str(files["raw"]), "-o", str(tmp_path / "x.parquet")]) == 2
-    assert "it is a raw recording: process it first (`crankpress process default.mcap`)" in capsys.readouterr().err
+    assert f"it is a raw recording: process it first (`crankpress process {files['raw']}`)" in capsys.readouterr().err
     assert main(["export", str(files["raw"]), "--what", "traces", "-o", str(tmp_path / "x.parquet")]) == 2
     assert "no cylinder pressures" in capsys.readouterr().err
     assert main(["export", str(files["nopressure"]), "-o", str(tmp_path / "x.csv"), "--format", "csv"]) == 2
