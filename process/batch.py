@@ -94,7 +94,7 @@ class TaskResult:
 
     key: str
     src: Path
-    status: str  # "processed" or "skipped"
+    status: str  # "processed", "skipped" (up to date) or "left_out" (a crankpress output, not a raw recording)
     task_s: float = 0.0  # time in the worker, s
     rows: int = 0  # rows of its partition
     notes: list = field(default_factory=list)  # warnings of its processing
@@ -107,6 +107,7 @@ class BatchSummary:
 
     processed: list = field(default_factory=list)  # Path of every recording processed
     skipped: list = field(default_factory=list)  # Path of every recording whose outputs were up to date
+    left_out: list = field(default_factory=list)  # (Path, reason) of every input that is a crankpress output
     failed: list = field(default_factory=list)  # (Path, reason) of every recording that failed
     wall_s: float = 0.0  # the batch's wall time, s (the call to the last result)
     startup_s: float = 0.0  # of it, until the cluster was ready and every worker warmed, s
@@ -243,11 +244,16 @@ def process_task(job: BatchJob) -> TaskResult:
     Exception
         Whatever reading or processing the file raised (a corrupt, truncated or foreign file).
     """
+    from ..recording.info import read_info
     from .cycle_table import cycle_table, write_partition
     from .derived import sha256_of
     from .offline import figure_warnings, process_file, refuse_unusable
 
     start = time.perf_counter()
+    made_by = read_info(job.src).output_of  # a file processed in place, matched by "**/*.mcap"
+    if made_by is not None:
+        return TaskResult(job.key, job.src, "left_out", time.perf_counter() - start,
+                          notes=[f"{made_by}, not a raw recording"], peak_rss_mb=_peak_rss_mb())
     sha = sha256_of(job.src)
     mpath = manifest_path(job.out, job.key)
     previous = _read_manifest(mpath)
@@ -517,6 +523,12 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                     res: TaskResult = future.result()
                     if res.status == "skipped":
                         summary.skipped.append(job.src)
+                    elif res.status == "left_out":
+                        summary.left_out.append((job.src, res.notes[0]))
+                        _forget(job)
+                        if echo is not None:
+                            echo(f"left out: {job.src}: {res.notes[0]}")
+                        res.notes = []
                     else:
                         summary.processed.append(job.src)
                         summary.task_s[job.src] = res.task_s
@@ -532,7 +544,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                         echo(f"failed: {job.src}: {reason.splitlines()[0]}")
                 minutes = (time.perf_counter() - start) / 60.0
                 done = len(summary.processed) + len(summary.skipped)
-                shown.set_postfix_str(f"done {len(summary.processed)}, skipped {len(summary.skipped)}, failed "
+                shown.set_postfix_str(f"done {len(summary.processed)}, skipped "
+                                      f"{len(summary.skipped) + len(summary.left_out)}, failed "
                                       f"{len(summary.failed)}, {done / minutes:.1f}/min", refresh=False)
                 shown.update(1)
                 submit()
@@ -542,6 +555,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     summary.failed.sort(key=lambda f: order[f[0]])
     summary.processed.sort(key=order.__getitem__)
     summary.skipped.sort(key=order.__getitem__)
+    summary.left_out.sort(key=lambda f: order[f[0]])
     write_failures([(str(p), r.splitlines()[0]) for p, r in summary.failed], out)
     summary.wall_s = time.perf_counter() - start
     return summary
@@ -612,10 +626,12 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
     the warnings (each once, with how many recordings had it), and every failure with its reason."""
     from ..wording import fit, plural, seconds
 
-    total = len(s.processed) + len(s.skipped) + len(s.failed)
+    total = len(s.processed) + len(s.skipped) + len(s.left_out) + len(s.failed)
     per_min = total / (s.wall_s / 60.0) if s.wall_s > 0 else float("inf")
     lines = [f"batch of {plural(total, 'recording')} on {plural(s.workers, 'worker')} ({s.scheduler}) into {out}",
-             f"  processed {len(s.processed)}, skipped {len(s.skipped)} (up to date), failed {len(s.failed)}",
+             f"  processed {len(s.processed)}, skipped {len(s.skipped)} (up to date), "
+             + (f"left out {len(s.left_out)} (crankpress outputs, not raw recordings), " if s.left_out else "")
+             + f"failed {len(s.failed)}",
              f"  wall time {seconds(s.wall_s)} ({seconds(s.startup_s)} of it starting the workers), "
              f"{per_min:.1f} recordings/min"]
     if s.task_s:
@@ -626,6 +642,9 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
         lines.append(f"  peak memory of a worker {s.peak_rss_mb:.0f} MB")
     for note, n in sorted(s.notes.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {n} of {plural(len(s.processed), 'recording')}: {note}")
+    if s.left_out:
+        lines.append("  left out (give the raw recordings they were made from, or patterns that do not match them):")
+        lines.extend(f"    {p}: {r}" for p, r in s.left_out)
     if s.failed:
         lines.append(f"  failed ({out / 'failures.parquet'}):")
         lines.extend(f"    {p}: {r}" for p, r in s.failed)

@@ -302,9 +302,30 @@ class RecordingInfo:
             The recording has no raw crank topics (message names the file).
         """
         if self.kind is None:
-            raise ValueError(f"{self.name}: no raw encoder topics (/raw/encoder/...) nor tooth topics "
-                             "(/raw/teeth/...); give a raw recording (from `crankpress record` or `crankpress import`)")
+            head = f"{self.name}: no raw encoder topics (/raw/encoder/...) nor tooth topics (/raw/teeth/...)"
+            output = self.output_of
+            if output is not None:
+                raise ValueError(f"{head}: {output}, not a raw recording; give the raw recording it was made from")
+            raise ValueError(f"{head}; give a raw recording (from `crankpress record` or `crankpress import`)")
         return self.kind.chain
+
+    @property
+    def output_of(self) -> str | None:
+        """What made this recording when it is an output of crankpress, not a raw recording (it has
+        ``/derived/`` or ``/model/`` topics and no raw crank topics): ``"it is a `crankpress process`
+        output (made from run.mcap)"``, or ``"... `crankpress predict` output ..."``; None for a raw
+        recording (or one with raw crank topics beside derived ones, as ``record --process`` writes)."""
+        if self.kind is not None:
+            return None
+        names = [str(t) for t in self.topics]
+        if any(t.startswith("/model/") for t in names):
+            command = "predict"
+        elif any(t.startswith("/derived/") for t in names):
+            command = "process"
+        else:
+            return None
+        made_from = self.provenance.get("source_recording")
+        return f"it is a `crankpress {command}` output" + (f" (made from {made_from})" if made_from else "")
 
     @property
     def angle_axis(self) -> AngleAxis | None:

@@ -379,6 +379,9 @@ def _scan_head(path: Path) -> tuple[dict[str, Any], dict[str, str], bool, str]:
     """Read metadata records from the start; tell whether a footer ends the file."""
     with open(path, "rb") as f:
         head = f.read(len(MCAP_MAGIC))
+        if not head:
+            raise RecordingError(f"{path}: is empty (0 bytes); give a .mcap recording (copy the file again if it "
+                                 "was copied or transferred)")
         if head != MCAP_MAGIC:
             raise RecordingError(
                 f"{path}: not an MCAP file (it does not start with the MCAP magic bytes); give a .mcap recording "

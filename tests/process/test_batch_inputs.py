@@ -1,0 +1,64 @@
+"""What a batch does with the files a campaign folder holds beside its raw recordings, task by task (no
+cluster): an output of crankpress processed in place is left out with its reason (not a failure), an empty
+file fails saying it is empty, and the summary's counts add up to the inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from crankpress.acquire.capture import record
+from crankpress.acquire.sim.config import SimConfig
+from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.process.batch import BatchJob, BatchSummary, format_batch_summary, process_task
+from crankpress.process.offline import process_file
+from crankpress.recording.reader import RecordingError
+
+#: Not the simulator's default engine: six cylinders (firing order 1-5-3-6-2-4), the index 7.5 deg after
+#: firing TDC, no manifold channel.
+SIX = SimConfig().replace(engine={"n_cylinders": 6, "firing_tdc_deg": (0.0, 480.0, 240.0, 600.0, 120.0, 360.0)},
+                          encoder={"index_angle_deg": 7.5},
+                          adc={"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4", "p_cyl5", "p_cyl6")})
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    d = tmp_path_factory.mktemp("campaign") / "Prüfstand 2" / "day 1"
+    d.mkdir(parents=True)
+    record(SimTestBed(config=SIX, speed_rpm=2300, load_nm=25, cycles=8, seed=6), d / "six 2300.mcap", progress=False)
+    process_file(d / "six 2300.mcap", d / "six 2300_processed.mcap", say=lambda _: None, warn=lambda _: None)
+    (d / "empty.mcap").write_bytes(b"")
+    return d
+
+
+def _job(src: Path, out: Path) -> BatchJob:
+    return BatchJob(src.resolve(), src.stem, out.resolve(), out.resolve() / "derived" / f"{src.stem}_x.mcap", None)
+
+
+def test_an_output_processed_in_place_is_left_out_with_its_source_named(folder, tmp_path):
+    """Before: ``ValueError: no raw encoder topics (/raw/encoder/...) nor tooth topics (/raw/teeth/...); give
+    a raw recording``, counted as a failure (exit status 1 on every run of the same command)."""
+    res = process_task(_job(folder / "six 2300_processed.mcap", tmp_path / "out"))
+    assert res.status == "left_out"
+    assert res.notes == ["it is a `crankpress process` output (made from six 2300.mcap), not a raw recording"]
+    assert not (tmp_path / "out").exists()  # nothing written for it
+
+
+def test_an_empty_file_fails_saying_it_is_empty(folder, tmp_path):
+    """Before: "not an MCAP file (it does not start with the MCAP magic bytes)", as for a text file."""
+    with pytest.raises(RecordingError, match=r"empty\.mcap: is empty \(0 bytes\); give a \.mcap recording"):
+        process_task(_job(folder / "empty.mcap", tmp_path / "out"))
+
+
+def test_the_summary_counts_every_input_once(folder, tmp_path):
+    raw, done, empty = folder / "six 2300.mcap", folder / "six 2300_processed.mcap", folder / "empty.mcap"
+    s = BatchSummary(processed=[raw], left_out=[(done, "it is a `crankpress process` output, not a raw recording")],
+                     failed=[(empty, "RecordingError: is empty (0 bytes)")], wall_s=2.0, workers=1, scheduler="local:1",
+                     task_s={raw: 1.0})
+    text = format_batch_summary(s, tmp_path)
+    assert text.splitlines()[0].startswith("batch of 3 recordings")
+    assert ("processed 1, skipped 0 (up to date), left out 1 (crankpress outputs, not raw recordings), failed 1"
+            in text)
+    assert f"{done}:" in text and " ".join(text.split()).count("it is a `crankpress process` output") == 1
+    assert s.ok is False  # the empty file failed; the processed one alone would not fail the batch
