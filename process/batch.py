@@ -99,6 +99,7 @@ class TaskResult:
     rows: int = 0  # rows of its partition
     notes: list = field(default_factory=list)  # warnings of its processing
     peak_rss_mb: float = 0.0  # the worker process's peak resident memory so far, MB
+    source_sha256: str = ""  # of the recording (processed or skipped; "" when left out)
 
 
 @dataclass
@@ -117,6 +118,7 @@ class BatchSummary:
     notes: dict = field(default_factory=dict)  # warning line -> how many recordings had it
     peak_rss_mb: float = 0.0  # the largest peak resident memory a worker reported, MB
     rows: int = 0  # rows written into the campaign table this run
+    same_file: list = field(default_factory=list)  # tuples of the inputs (2 or more) that are one file's bytes
 
     @property
     def ok(self) -> bool:
@@ -258,7 +260,8 @@ def process_task(job: BatchJob) -> TaskResult:
     mpath = manifest_path(job.out, job.key)
     previous = _read_manifest(mpath)
     if not job.force and up_to_date(job, sha, previous):
-        return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb())
+        return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb(),
+                          source_sha256=sha)
     for p in (job.derived, job.predicted):
         if p is not None and p.exists() and not _is_ours(p, sha, previous, job.out):
             raise BatchError(f"{p} exists and is not an output of crankpress batch for {job.src}; crankpress never "
@@ -292,7 +295,7 @@ def process_task(job: BatchJob) -> TaskResult:
         rows = table.num_rows
     _write_json_atomic(mpath, manifest_of(job, sha, outputs))
     return TaskResult(job.key, job.src, "processed", time.perf_counter() - start, rows,
-                      [n for n in notes if n.startswith("warning")], _peak_rss_mb())
+                      [n for n in notes if n.startswith("warning")], _peak_rss_mb(), sha)
 
 
 # ---- the cluster ----
@@ -503,6 +506,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])
         waiting = list(reversed(jobs))
         futures: dict[Any, BatchJob] = {}
+        by_sha: dict[str, list[Path]] = {}
         running = as_completed()
 
         def submit() -> None:  # as many tasks in flight as the workers have threads, no more (see the docs)
@@ -533,6 +537,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                         summary.processed.append(job.src)
                         summary.task_s[job.src] = res.task_s
                         summary.rows += res.rows
+                    if res.source_sha256:
+                        by_sha.setdefault(res.source_sha256, []).append(job.src)
                     for n in res.notes:
                         summary.notes[n] = summary.notes.get(n, 0) + 1
                     summary.peak_rss_mb = max(summary.peak_rss_mb, res.peak_rss_mb)
@@ -556,6 +562,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     summary.processed.sort(key=order.__getitem__)
     summary.skipped.sort(key=order.__getitem__)
     summary.left_out.sort(key=lambda f: order[f[0]])
+    summary.same_file = sorted((tuple(sorted(paths, key=order.__getitem__)) for paths in by_sha.values()
+                                if len(paths) > 1), key=lambda names: order[names[0]])
     write_failures([(str(p), r.splitlines()[0]) for p, r in summary.failed], out)
     summary.wall_s = time.perf_counter() - start
     return summary
@@ -642,6 +650,10 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
         lines.append(f"  peak memory of a worker {s.peak_rss_mb:.0f} MB")
     for note, n in sorted(s.notes.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {n} of {plural(len(s.processed), 'recording')}: {note}")
+    for names in s.same_file:
+        lines.append(f"  the same file (one SHA-256) under {len(names)} names, so the table holds its cycles "
+                     f"{len(names)} times (the rows share source_sha256; keep one name): "
+                     + ", ".join(str(p) for p in names))
     if s.left_out:
         lines.append("  left out (give the raw recordings they were made from, or patterns that do not match them):")
         lines.extend(f"    {p}: {r}" for p, r in s.left_out)

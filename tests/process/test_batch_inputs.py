@@ -11,6 +11,7 @@ import pytest
 from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.acquire.sim.testbed import SimTestBed
+from crankpress.cli import main
 from crankpress.process.batch import BatchJob, BatchSummary, format_batch_summary, process_task
 from crankpress.process.offline import process_file
 from crankpress.recording.reader import RecordingError
@@ -62,3 +63,42 @@ def test_the_summary_counts_every_input_once(folder, tmp_path):
             in text)
     assert f"{done}:" in text and " ".join(text.split()).count("it is a `crankpress process` output") == 1
     assert s.ok is False  # the empty file failed; the processed one alone would not fail the batch
+
+
+@pytest.mark.slow
+def test_a_mixed_folder_on_a_cluster(folder, tmp_path):
+    """A raw six-cylinder recording, a copy of it under another name, its output processed in place and an
+    empty file, on a LocalCluster: the raw ones processed (the same bytes as `process` of each alone), the
+    output left out, the empty file failed, every input counted once, and the copy named as the same file
+    (before: nothing said the table held the same cycles twice)."""
+    import pyarrow.compute as pc
+
+    from crankpress.cli.batch import warm_worker
+    from crankpress.process.batch import run_batch
+    from crankpress.process.cycle_table import read_campaign
+
+    raw = folder / "six 2300.mcap"
+    copy = folder.parent / "day 2 é" / "six 2300 again.mcap"
+    copy.parent.mkdir(exist_ok=True)
+    copy.write_bytes(raw.read_bytes())
+    inputs = [raw, copy, folder / "six 2300_processed.mcap", folder / "empty.mcap"]
+    out = tmp_path / "results ø"
+    s = run_batch(inputs, out, scheduler="local:1", progress=False, warm=warm_worker)
+    assert (s.processed, s.skipped) == ([raw.resolve(), copy.resolve()], [])
+    assert [p for p, _ in s.left_out] == [inputs[2].resolve()] and [p for p, _ in s.failed] == [inputs[3].resolve()]
+    assert "is empty (0 bytes)" in s.failed[0][1]
+    assert s.same_file == [(raw.resolve(), copy.resolve())]
+    text = format_batch_summary(s, out)
+    assert "processed 2, skipped 0 (up to date), left out 1 (crankpress outputs, not raw recordings), failed 1" in text
+    assert "the same file (one SHA-256) under 2 names, so the table holds its cycles 2 times" in text
+    for src, derived in ((raw, out / "derived" / "day 1" / "six 2300_processed.mcap"),
+                         (copy, out / "derived" / "day 2 é" / "six 2300 again_processed.mcap")):
+        alone = tmp_path / f"alone {src.stem}.mcap"
+        assert main(["process", str(src), "-q", "-o", str(alone)]) == 0
+        assert derived.read_bytes() == alone.read_bytes()
+    table = read_campaign(out)
+    assert sorted(set(table.column("recording").to_pylist())) == ["day 1__six 2300", "day 2 é__six 2300 again"]
+    assert len(set(table.column("source_sha256").to_pylist())) == 1
+    per_name = table.num_rows // 2
+    assert pc.sum(pc.equal(table.column("recording"), "day 1__six 2300")).as_py() == per_name
+    assert set(table.column("cylinder").to_pylist()) == {1, 2, 3, 4, 5, 6}
