@@ -192,7 +192,8 @@ def _combustion_tab(angle: rrb.VisibleTimeRange, lead_deg: int) -> rrb.Container
 
 def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool = True, raw: bool = True,
                     window_deg: int = WINDOW_DEG, lead_deg: int = 0, timeline: str = P.CRANK_ANGLE,
-                    band: bool = False, combustion: bool = True, open_tab: str = "Engine") -> rrb.Blueprint:
+                    band: bool = False, combustion: bool = True, open_tab: str = "Engine",
+                    teeth: bool = False) -> rrb.Blueprint:
     """The default crankpress layout.
 
     Parameters
@@ -205,7 +206,8 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         Add a "Training" tab: per-epoch train and validation error, the chosen epoch
         marked (the ``epoch`` timeline).
     raw : bool
-        Add a "Raw" tab: encoder periods, ADC channels, set points and events.
+        Add a "Raw" tab: encoder periods (tooth periods with ``teeth``), ADC channels, set points and
+        events.
     window_deg : int
         Crank angle the traces (speed, acceleration, pressures, encoder) show, deg (1440 = two
         engine cycles).
@@ -226,6 +228,9 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         (:mod:`crankpress.viz.log_combustion`).
     open_tab : str
         The tab shown when the viewer opens ("Engine", "Combustion", ...).
+    teeth : bool
+        The crank is a tooth wheel: the "Raw" tab shows its tooth periods (``/raw/teeth``, time
+        timeline) where an encoder's periods would be.
 
         The time cursor is not part of a blueprint in rerun-sdk 0.46: a live viewer follows the
         newest data (:func:`crankpress.viz.stream.open_viewer` asks it to), a recording opens at
@@ -256,6 +261,7 @@ def build_blueprint(*, n_cylinders: int = 3, model: bool = True, training: bool 
         ))
     if raw:
         tabs.append(rrb.Vertical(
+            rrb.TimeSeriesView(name="Tooth periods, ticks (time timeline)", origin=P.RAW_TEETH) if teeth else
             rrb.TimeSeriesView(name="Encoder periods, ticks", origin=P.RAW_ENCODER, time_ranges=angle),
             rrb.TimeSeriesView(name="ADC channels (time timeline)", origin=P.RAW_ADC),
             rrb.Horizontal(

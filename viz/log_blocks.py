@@ -220,8 +220,10 @@ class BlockLogger:
         self._pending = _Pending()
         self._flushed_at_s: float | None = None
         self._counters: dict[str, _Counter] = {}
+        self._teeth_next: dict[str, tuple[int, int]] = {}  # wheel -> (next tooth number, its predecessor's ticks)
         self._handlers: dict[type, Callable] = {
-            B.CounterBlock: self._counter, B.AnalogBlock: self._analog, B.Setpoint: self._setpoint,
+            B.CounterBlock: self._counter, B.ToothBlock: self._teeth, B.AnalogBlock: self._analog,
+            B.Setpoint: self._setpoint,
             B.Marker: self._marker, B.Kinematics: self._kinematics, B.CylinderPressure: self._pressure,
             B.MergedPressure: self._merged, B.CycleMetrics: self._cycle_metrics,
         }
@@ -301,6 +303,25 @@ class BlockLogger:
             if keep is not None:  # pragma: no cover - whole-degree trains only
                 periods, t_s = periods[keep], t_s[keep]
         self._send(P.raw_encoder_period(b.channel), periods, time_s=t_s, crank_angle=angle)
+
+    def _teeth(self, b: B.ToothBlock) -> None:
+        """The periods between consecutive teeth, in timer ticks as latched (unwrapped modulo the timer's
+        width), at each tooth's time; the first tooth of a train (or after lost teeth) has none."""
+        n = len(b.ticks)
+        if n == 0:
+            return
+        modulus = np.int64(1) << np.int64(b.bits)
+        raw = b.ticks.astype(np.int64)
+        since_first = np.concatenate(([0], np.cumsum(np.diff(raw) % modulus)))
+        t_s = b.time_s + since_first / b.timer_hz
+        following, last_raw = self._teeth_next.get(b.channel, (None, 0))
+        if following == b.first_tooth:
+            periods = np.diff(raw, prepend=last_raw) % modulus
+        else:
+            periods, t_s = np.diff(raw) % modulus, t_s[1:]
+        self._teeth_next[b.channel] = (b.first_tooth + n, int(raw[-1]))
+        if len(periods):
+            self._send(P.raw_tooth_period(b.channel), periods, time_s=t_s)
 
     def _analog(self, b: B.AnalogBlock) -> None:
         rows = np.arange(0, len(b), self.adc_stride)

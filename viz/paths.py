@@ -18,6 +18,7 @@ EPOCH = "epoch"
 
 # -- raw topics (as acquired) -------------------------------------------------------
 RAW_ENCODER = "/raw/encoder"
+RAW_TEETH = "/raw/teeth"
 RAW_ADC = "/raw/adc"
 SETPOINT = "/testbed/setpoint"
 EVENTS = "/events"
@@ -26,6 +27,12 @@ EVENTS = "/events"
 def raw_encoder_period(channel: str) -> str:
     """``/raw/encoder/<channel>/period_ticks``: counter ticks between consecutive edges."""
     return f"{RAW_ENCODER}/{channel}/period_ticks"
+
+
+def raw_tooth_period(wheel: str) -> str:
+    """``/raw/teeth/<wheel>/period_ticks``: timer ticks between consecutive teeth of a crank wheel (the
+    gap's period is the longer one), on the ``time`` timeline."""
+    return f"{RAW_TEETH}/{wheel}/period_ticks"
 
 
 def raw_adc(name: str, unit: str) -> str:

@@ -307,7 +307,9 @@ def run_record(args: argparse.Namespace) -> int:
     starting(f"recording {out}" + (" (simulated test bed)" if args.source.startswith("sim") else ""))
     source = _make_source(args)
     extra = {} if args.source == "sim" else _engine_metadata(args, source)
-    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)))
+    kind = source.recording_kind() if hasattr(source, "recording_kind") else None
+    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
+                             teeth=kind is not None and kind.chain == "teeth")
     listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
     live: LivePipeline | None = None
     derived: Recorder | None = None

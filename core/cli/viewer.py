@@ -293,6 +293,7 @@ def view_recording(path: str | Path, spec: ViewerSpec, *, model: str | Path | No
     layout: dict[str, Any] = {"model": model is not None, "training": False, "raw": True,
                               "n_cylinders": info.engine.geometry.n_cylinders,
                               "band": "/model/cycles" in topics,  # a prediction: Pmax with its error bar
+                              "teeth": bool(info.tooth_topics),  # the Raw tab's tooth periods
                               "open_tab": open_tab}
     # a .rrd gets its one blueprint at the end (open_on_first_cycle), a live viewer one now too
     viewer = open_viewer(spec, recording_name=path.name, warn=warn,
