@@ -44,12 +44,15 @@ __all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task"
            "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
            "DERIVED_DIR",
            "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
-           "ALLOWED_FAILURES", "check_shared_inputs", "check_writable"]
+           "ALLOWED_FAILURES", "check_shared_inputs", "check_writable", "campaign_root", "CAMPAIGN_FILE"]
 
 #: The manifests' folder under ``out`` (one JSON file a recording, written last).
 MANIFEST_DIR = ".crankpress-batch"
 #: The derived recordings' folder under ``out`` (the inputs' folders below it).
 DERIVED_DIR = "derived"
+#: The file under ``out`` that holds the campaign's folder, the common folder of its first batch's inputs:
+#: every later batch into ``out`` names its recordings relative to it (:func:`campaign_root`).
+CAMPAIGN_FILE = ".crankpress-campaign.json"
 #: Memory a worker of a LocalCluster may use at most, bytes (or its share of the machine's memory
 #: when that is less): a task streams its recording through the chain in ~4 s runs and holds one
 #: recording's per-cycle figures (and, with a model, its cycles' angle-domain arrays): tens of MB.
@@ -478,7 +481,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     check_shared_inputs(encoder=encoder, tooth_calibration=tooth_calibration, engine=engine)
     out = Path(out).resolve()
     srcs = [Path(p).resolve() for p in inputs]
-    root = inputs_root(srcs)
+    root = campaign_root(out, srcs)
     ins = {"encoder_sha256": encoder, "tooth_calibration_sha256": tooth_calibration, "engine_sha256": engine}
     inputs_sha256 = [(k, files_sha256([Path(p)]) if p is not None else None) for k, p in ins.items()]
     model_set = [Path(model), *model_files] if model is not None else []
@@ -500,6 +503,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         raise ValueError(f"two inputs have the key {twice[0]} (the same path but for the suffix); rename one")
     out.mkdir(parents=True, exist_ok=True)
     check_writable(out)  # before the cluster starts: not one failure a recording, then no summary
+    if not (out / CAMPAIGN_FILE).exists():
+        _write_json_atomic(out / CAMPAIGN_FILE, {"campaign": 1, "inputs_root": str(root)})
     summary = BatchSummary(scheduler=address or f"local:{n_workers}")
     with _client(address, n_workers, warm) as client:
         summary.startup_s = time.perf_counter() - start
@@ -590,6 +595,32 @@ def check_shared_inputs(*, encoder: Path | None = None, tooth_calibration: Path 
         ToothCalibration.load(tooth_calibration)
     if engine is not None:
         load_engine(engine)
+
+
+def campaign_root(out: Path, srcs: Sequence[Path]) -> Path:
+    """The folder a batch into ``out`` names its recordings relative to (their table keys, derived files
+    and manifests): the one ``out``'s :data:`CAMPAIGN_FILE` holds (the common folder of the first batch's
+    inputs), else the common folder of ``srcs`` (absolute). A later batch of part of the campaign
+    (``"runs/day1/*.mcap"`` after ``"runs/**/*.mcap"``) so finds its recordings up to date under the same
+    keys, instead of processing them again under shorter ones beside the first rows.
+
+    Raises
+    ------
+    BatchError
+        An input lies outside the campaign's folder (its key would not be the campaign's), naming it.
+    """
+    doc = _read_manifest(out / CAMPAIGN_FILE)
+    stored = doc.get("inputs_root") if doc is not None else None
+    if not isinstance(stored, str):
+        return inputs_root(srcs)
+    root = Path(stored)
+    outside = [p for p in srcs if not p.is_relative_to(root)]
+    if outside:
+        more = f" (and {len(outside) - 1} more)" if len(outside) > 1 else ""
+        raise BatchError(f"--out {out}: holds the campaign of the recordings under {root} (its table, derived files "
+                         f"and manifests are named by the paths below it, {out / CAMPAIGN_FILE}); {outside[0]}{more} "
+                         f"lies outside it: give these recordings another --out, or move them under {root}")
+    return root
 
 
 def check_writable(out: Path) -> None:

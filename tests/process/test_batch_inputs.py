@@ -4,6 +4,7 @@ file fails saying it is empty, and the summary's counts add up to the inputs."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -102,3 +103,43 @@ def test_a_mixed_folder_on_a_cluster(folder, tmp_path):
     per_name = table.num_rows // 2
     assert pc.sum(pc.equal(table.column("recording"), "day 1__six 2300")).as_py() == per_name
     assert set(table.column("cylinder").to_pylist()) == {1, 2, 3, 4, 5, 6}
+
+
+@pytest.mark.slow
+def test_a_later_batch_of_part_of_the_campaign_keeps_its_keys(folder, tmp_path):
+    """Before: `batch "runs/**/*.mcap"` then `batch "runs/a/*.mcap"` into the same --out processed runs/a's
+    recordings again under shorter keys (``six`` beside ``a__six``, the common folder of the inputs being
+    another), so the campaign table held their cycles twice. Now the campaign's folder is kept in --out
+    and the second batch finds them up to date; an input outside it is refused before the cluster starts."""
+    from crankpress.cli.batch import warm_worker
+    from crankpress.process.batch import BatchError, run_batch
+    from crankpress.process.cycle_table import read_campaign
+
+    six = tmp_path / "runs" / "a" / "six.mcap"
+    six.parent.mkdir(parents=True)
+    six.write_bytes((folder / "six 2300.mcap").read_bytes())
+    one = tmp_path / "runs" / "b é" / "one.mcap"
+    one.parent.mkdir()
+    one_cylinder = SimConfig().replace(engine={"n_cylinders": 1, "firing_tdc_deg": (0.0,)},
+                                       adc={"channels": ("p_cyl1", "p_man")})
+    record(SimTestBed(config=one_cylinder, speed_rpm=1300, load_nm=7, cycles=8, seed=11), one, progress=False)
+    out = tmp_path / "results"
+    first = run_batch([six, one], out, scheduler="local:1", progress=False, warm=warm_worker)
+    assert first.processed == [six.resolve(), one.resolve()] and first.ok
+    rows = read_campaign(out).num_rows
+    second = run_batch([six], out, scheduler="local:1", progress=False, warm=warm_worker)
+    assert (second.processed, second.skipped) == ([], [six.resolve()])
+    table = read_campaign(out)
+    assert sorted(set(table.column("recording").to_pylist())) == ["a__six", "b é__one"]
+    assert table.num_rows == rows
+    assert sorted(p.name for p in (out / "derived").iterdir()) == ["a", "b é"]
+    stray = tmp_path / "elsewhere" / "x.mcap"
+    stray.parent.mkdir()
+    stray.write_bytes(six.read_bytes())
+    says = (f"holds the campaign of the recordings under {re.escape(str(tmp_path / 'runs'))} .*"
+            f"{re.escape(str(stray))} lies outside it: give these recordings another --out")
+    with pytest.raises(BatchError, match=says):
+        run_batch([stray], out, scheduler="local:1", progress=False, warm=warm_worker)
+    from crankpress.process.batch import CAMPAIGN_FILE
+
+    assert (out / CAMPAIGN_FILE).is_file() and not (out / "derived" / "x_processed.mcap").exists()
