@@ -25,10 +25,19 @@ from ..engine_description import EngineDescription, EngineSource
 from ..progress import bar as progress_bar
 from ..progress import track_data
 from ..recording import blocks as B
-from ..recording.info import ADC_TOPIC, ENCODER_TOPICS, SOURCE_DURATION_KEY, TOOTH_PREFIX, RecordingInfo, RecordingKind
+from ..recording.info import (
+    ADC_TOPIC,
+    ENCODER_TOPICS,
+    SOURCE_DURATION_KEY,
+    TOOTH_PREFIX,
+    RecordingInfo,
+    RecordingKind,
+    is_motored,
+)
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
 from ..wording import factor, seconds, shell_word
+from .adc import AdcCorrection, adc_correction
 
 if TYPE_CHECKING:
     from ..recording.reader import Recording
@@ -84,6 +93,7 @@ class ProcessSummary:
     advice: str = ""  # what to change for this source when revolutions are excluded (exclusion_advice)
     warnings: list = field(default_factory=list)  # markers of the whole run (no_revolution, no_firing_tdc)
     phase: str = ""  # where the cycle phase came from, when not from the pressure (a cam)
+    motored: bool = False  # the recording is motored (test_point.mode): nothing fires, no misfire rated
 
     def add(self, d: B.Block) -> None:
         """Count one derived block (a listener of :func:`~crankpress.process.pipeline.run`)."""
@@ -165,8 +175,10 @@ def raw_topics(info: RecordingInfo) -> list[str]:
     return teeth + [ADC_TOPIC] if info.has_adc else teeth
 
 
-def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
-    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them.
+def read_blocks(rec: Recording, topics: Iterable[str], *, adc: AdcCorrection | None = None) -> Iterator[B.Block]:
+    """The blocks of ``topics`` of ``rec`` in file order, as the chain takes them; the analogue ones
+    corrected by ``adc`` (:class:`~crankpress.process.adc.AdcCorrection`: the ADC's clock, the channels'
+    scalings an engine description states).
 
     Raises
     ------
@@ -176,11 +188,14 @@ def read_blocks(rec: Recording, topics: Iterable[str]) -> Iterator[B.Block]:
     for topic, _, block in rec.iter_messages(topics):
         if not isinstance(block, B.Block):
             raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__} is not a crankpress block")
+        if adc and isinstance(block, B.AnalogBlock):
+            block = adc.apply(block)
         yield block
 
 
-def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True) -> Iterator[Any]:
-    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`) coalesced into runs of
+def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True,
+             adc: AdcCorrection | None = None) -> Iterator[Any]:
+    """The blocks of ``topics`` of ``rec`` (:func:`read_blocks`, with ``adc``) coalesced into runs of
     :data:`COALESCE_S` seconds, as offline processing feeds them to the chain.
 
     With ``overlap``, they are read, decompressed, decoded and coalesced in a reader thread, at
@@ -189,7 +204,7 @@ def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True) -> 
     """
     from .coalesce import coalesce
 
-    runs = coalesce(read_blocks(rec, topics), COALESCE_S)
+    runs = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
     if not overlap:
         return runs
     from ..background import ahead
@@ -217,7 +232,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       listeners: Sequence[Callable[[B.Block], object]] = (), pegging_method: str = "auto",
                       engine: EngineDescription | None = None, engine_note: str | None = None,
                       info: RecordingInfo | None = None, check_tdc_offset: bool = False,
-                      source_sha256: str | None = None, overlap: bool = True,
+                      source_sha256: str | None = None, overlap: bool = True, adc_clock_ppm: float = 0.0,
                       **pipeline_options: Any) -> ProcessSummary:
     """Process the raw topics of ``src`` into a new derived recording ``dst``.
 
@@ -266,6 +281,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
         Read in a reader thread and write in a writer thread beside the processing
         (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
         the calling thread. The derived file's bytes are the same.
+    adc_clock_ppm : float
+        The ADC's clock runs this many ppm fast against the counters': its samples are placed on the
+        crank by that rate (:class:`~crankpress.process.adc.AdcCorrection`, with the channel scalings the
+        engine description states); both are stored in the derived file's provenance.
     """
     from .derived import pressure_provenance, write_derived
     from .pipeline import PipelineConfig, run
@@ -279,41 +298,76 @@ def process_recording(src: str | Path, dst: str | Path, *,
                                           pegging_method=pegging_method, **pipeline_options)
     desc = engine if engine is not None else info.engine
     note = engine_note or engine_provenance(info, engine)
+    adc = adc_correction(info, desc, adc_clock_ppm)
     source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
+    if adc.scalings:
+        source_metadata["sensors"] = adc.sensors_metadata(info.metadata.get("sensors"))
     t0_ns, t1_ns = rec.time_range_ns()
     duration = info.duration_s  # the recording's one duration; the derived file stores it
     total = duration if duration is not None else (t1_ns - t0_ns) / 1e9
-    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info))
+    summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info),
+                             motored=is_motored(info.test_point))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
     start = time.perf_counter()
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
     # same output (chunk-size invariance) at a fraction of the per-call overhead
-    runs = raw_runs(rec, raw, overlap=overlap)
+    runs = raw_runs(rec, raw, overlap=overlap, adc=adc)
     blocks = track_data(runs, bar, every_s=0.5)
-    from .tdc import PressureSample, stated_offset_warning
+    from .tdc import PressureSample
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
-    check = check_tdc_offset and config.tdc_offset_deg is not None and config.with_pressure and config.kind != "angle"
+    check = check_tdc_offset and config.tdc_offset_deg is not None and config.kind != "angle"
+    kept = (sample,) if config.with_pressure else ()
     try:
-        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
+        write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *kept)),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
-                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})},
+                      provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
+                                  **adc.provenance()},
                       overlap=overlap)
     finally:
         bar.close()
         close_runs = getattr(runs, "close", None)
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
-    if check and config.tdc_offset_deg is not None:
-        warning = stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks,
-                                        config.cycles_config().indicated, f"crankpress tdc {shell_word(src)} --fired")
-        if warning is not None:
-            summary.warnings.append(warning)
+    if config.with_pressure:
+        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check,
+                                                adc_clock_ppm=adc_clock_ppm))
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
+                    stated_offset: bool, adc_clock_ppm: float = 0.0) -> list[str]:
+    """The warnings of the checks made on the first and last engine cycles the chain kept (``sample``,
+    :class:`~crankpress.process.tdc.PressureSample`): the channel order against the firing order, the
+    pegged pressure at intake BDC, and where the pressure is placed on the crank by its time (not an
+    angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock (placed by
+    ``adc_clock_ppm`` already)."""
+    from .pegging import intake_bdc_warning
+    from .tdc import channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
+
+    cycles = config.cycles_config()
+    indicated = cycles.indicated
+    order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated, [f"p_cyl{c}" for c in indicated])
+    found = [order, intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)]
+    if config.kind != "angle":
+        first = fired_check(config.geometry, sample.blocks, indicated)
+        if stated_offset and config.tdc_offset_deg is not None and order is None:
+            found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
+                                               f"crankpress tdc {shell_word(src)} --fired", fired=first))
+        sensors = info.metadata.get("sensors")
+        adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
+        rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
+        found.append(clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
+                                         float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
+                                         "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the "
+                                         "counters and the ADC on one clock", first=first,
+                                         tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
+                                         applied_ppm=adc_clock_ppm))
+    return [w for w in found if w is not None]
 
 
 # ---- one raw recording as `crankpress process` processes it (the command, `crankpress batch`) ----
@@ -397,12 +451,14 @@ class ProcessPlan:
     tdc_options: dict = field(default_factory=dict)  # {"tdc_offset_deg": estimate} when it was estimated
     tdc_note: str = ""  # how the TDC offset was found (or why not)
     notes: list = field(default_factory=list)  # the warnings and notes said while planning, in order
+    adc_clock_ppm: float = 0.0  # the ADC's clock against the counters' (process_recording's)
 
 
 def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
                     tooth_calibration: str | Path | None = None, engine: str | Path | None = None,
                     engine_override: bool = False, progress: bool = False, only_its_calibration: bool = False,
-                    say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent) -> ProcessPlan:
+                    say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
+                    adc_clock_ppm: float = 0.0) -> ProcessPlan:
     """Load and check everything :func:`process_file` processes ``src`` with, as ``crankpress process`` does.
 
     The calibration must be the one the recording's chain takes (:func:`check_calibration_options`);
@@ -432,6 +488,8 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         Each gets a line as soon as it is known: ``say`` the notes and warnings of ``process``'s
         stdout, ``warn`` the one of its stderr (the built-in default engine is used). Every line is
         also in :attr:`ProcessPlan.notes`.
+    adc_clock_ppm : float
+        :func:`process_recording`'s, also for estimating the TDC offset.
 
     Raises
     ------
@@ -480,7 +538,11 @@ def plan_processing(src: str | Path, *, encoder: str | Path | None = None,
         else:  # plausible for this recording? (a table of another encoder makes the acceleration rougher)
             check_against_recording(enc, read_counter_blocks(rec, list(ENCODER_TOPICS)), str(enc_path))
         cal = enc
-    plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes)
+    for line in adc_correction(info, desc, adc_clock_ppm,
+                               stated=f"--engine {engine}" if engine is not None else "the recording's engine").notes:
+        note(line, say)
+    plan = ProcessPlan(src=src, info=info, override=override, engine=desc, calibration=cal, notes=notes,
+                       adc_clock_ppm=adc_clock_ppm)
     calibration_option = (("--encoder", encoder) if encoder is not None and info.chain == "encoder" else
                           ("--tooth-calibration", tooth_calibration) if tooth_calibration is not None
                           and info.chain != "encoder" else None)
@@ -545,11 +607,13 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
     if progress:  # the summary says what was found; this pass over the file takes a while
         say("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
-        res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress)
+        res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress,
+                                    adc_clock_ppm=plan.adc_clock_ppm)
         why = res.usable()
         if res.is_motored:
             mres = find_tdc_offset(src, calibration=cal, engine=override,
-                                   expected_offset_deg=res.motored_offset_deg, progress=progress)
+                                   expected_offset_deg=res.motored_offset_deg, progress=progress,
+                                   adc_clock_ppm=plan.adc_clock_ppm)
             if mres.thermodynamic.n < FIRED_MIN_CYCLES:
                 why = f"motored cycles; {mres.thermodynamic.n} usable (fewer than {FIRED_MIN_CYCLES})"
             elif not mres.disagreement_deg <= METHODS_TOLERANCE_DEG:
@@ -582,7 +646,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
                  overwrite: bool = False, progress: bool = False, only_its_calibration: bool = False,
                  listeners: Sequence[Callable[[B.Block], object]] = (), plan: ProcessPlan | None = None,
                  say: Callable[[str], object] = _silent, warn: Callable[[str], object] = _silent,
-                 source_sha256: str | None = None, overlap: bool = True) -> ProcessSummary:
+                 source_sha256: str | None = None, overlap: bool = True, adc_clock_ppm: float = 0.0) -> ProcessSummary:
     """Process the raw recording ``src`` into the derived recording ``dst`` as ``crankpress process``
     does: :func:`plan_processing` (the calibration, the engine, the TDC offset; pass ``plan`` when
     made already), then :func:`process_recording` with the stated offset checked against the fired
@@ -598,12 +662,14 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     if plan is None:
         plan = plan_processing(src, encoder=encoder, tooth_calibration=tooth_calibration, engine=engine,
                                engine_override=engine_override, progress=progress,
-                               only_its_calibration=only_its_calibration, say=say, warn=warn)
+                               only_its_calibration=only_its_calibration, say=say, warn=warn,
+                               adc_clock_ppm=adc_clock_ppm)
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
                                 check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
-                                source_sha256=source_sha256, overlap=overlap, **plan.tdc_options)
+                                source_sha256=source_sha256, overlap=overlap, adc_clock_ppm=plan.adc_clock_ppm,
+                                **plan.tdc_options)
     summary.tdc_note = plan.tdc_note
     return summary
 
@@ -769,12 +835,15 @@ def format_summary(s: ProcessSummary) -> str:
     if s.tdc_note:
         lines.append("  " + s.tdc_note)
     if s.pmax_bar:
-        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags, s.clipped, s.combustion, s.knock))
+        lines.extend(format_figures(s.pmax_bar, s.imep_net_bar, s.flags, s.clipped, s.combustion, s.knock,
+                                    motored=s.motored))
     if s.misfire_checks:
         from .misfire import misfire_lines
 
         lines.append("  misfires from the crank kinematics:")
         lines.extend("  " + line for line in misfire_lines(s.misfire_checks))
+    elif s.motored:
+        lines.append(f"  misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if s.phase:
         lines.append("  " + s.phase)
     for w in s.warnings:
@@ -817,9 +886,13 @@ def figure_warnings(s: ProcessSummary) -> list[str]:
     return [f"warning: cylinder-cycles flagged {flag.name}: {what[flag]}" for flag in flag_counts(s.flags)]
 
 
+#: What the summaries say of the misfire rating of a motored recording (it has none).
+MOTORED_NOT_RATED = "not rated (a motored recording: no cylinder fires)"
+
+
 def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
                    clipped: Sequence[tuple[int, float, float]] = (), combustion: Sequence[int] = (),
-                   knock: Sequence[tuple[float, float]] = ()) -> list[str]:
+                   knock: Sequence[tuple[float, float]] = (), *, motored: bool = False) -> list[str]:
     """The summary lines of the per-cycle figures: means and COVs over the cycles without a
     :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs (for
     ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
@@ -827,7 +900,9 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`), and how many cycles misfired or
     burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`; how many
     of them are flagged, whose heat release cannot be right either: a clipped trace reads as a partial burn), and
-    how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock)."""
+    how many knocked (``knock``: every cycle's ``knock_onset_deg`` and ``knock_mapo_bar``; NaN onset: no knock).
+    ``motored``: the recording is motored (``test_point.mode``), where no heat release is what is expected,
+    not a misfire: the line says that none burnt, or warns of those that did."""
     from ..recording.blocks import CombustionClass, CycleFlag
     from ..wording import fit, plural
     from .flags import cov_problem, flag_counts, saturation_warnings
@@ -844,7 +919,15 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     odd_classes = (CombustionClass.MISFIRE, CombustionClass.PARTIAL_BURN)
     odd = [f"{plural(classes.count(c), what)}" for c, what in zip(odd_classes, ("misfire", "partial burn"))
            if c in classes]
-    if odd:
+    if motored and classes:
+        burnt = sum(c in (CombustionClass.NORMAL, CombustionClass.PARTIAL_BURN) for c in classes)
+        if burnt:
+            lines.append(f"  warning: {burnt} of {plural(len(classes), 'cylinder-cycle')} of this motored recording "
+                         "burnt (from the heat release): is it motored (test_point.mode)?")
+        else:
+            lines.append(f"  combustion: none in {plural(len(classes), 'cylinder-cycle')}, as the recording is "
+                         "motored (from the heat release)")
+    elif odd:
         n_odd = sum(c in odd_classes for c in classes)
         n_flagged = sum(c in odd_classes and f != 0 for c, f in zip(classes, flags))
         among = "" if n_flagged == 0 else (f"; {'all' if n_flagged == n_odd else n_flagged} of them in flagged "

@@ -31,9 +31,10 @@ show a heat release (a fired cycle) or a peak far from TDC, or when the fit fail
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -52,8 +53,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TdcError", "MethodStats", "TdcResult", "analyse_cylinder_cycle", "tdc_from_pressure",
            "analyse_fired_cycle", "fired_tdc_from_pressure", "find_fired_tdc_offset", "FiredTdcResult",
-           "find_tdc_offset", "rejection_groups", "pressure_asymmetry", "MOTORED_MAX_ASYMMETRY",
-           "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
+           "find_tdc_offset", "rejection_groups", "clock_drift_warning", "fired_check", "channel_order_warning",
+           "channel_order_problem", "pressure_asymmetry", "MOTORED_MAX_ASYMMETRY", "WINDOW_DEG", "T_REF_K", "T_WALL_K"]
 
 #: Half width of the analysed window around each TDC, deg.
 WINDOW_DEG = 60.0
@@ -685,7 +686,7 @@ def _continuous_pressure(blocks: Sequence[CylinderPressure]) -> tuple[int, float
 def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                     expected_offset_deg: float = 0.0, step_deg: float = 0.1,
                     engine: EngineDescription | None = None, min_cycles: int = 10,
-                    progress: bool = False) -> TdcResult:
+                    progress: bool = False, adc_clock_ppm: float = 0.0) -> TdcResult:
     """Process a motored recording on a fine grid and find its TDC offset by both methods.
 
     Parameters
@@ -707,6 +708,8 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
         Fewer usable cycles per cylinder than this give a warning.
     progress : bool
         Show a progress bar over the file (:func:`crankpress.progress.bar`).
+    adc_clock_ppm : float
+        The ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
     Raises
     ------
@@ -715,7 +718,8 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
                                                         step_deg=step_deg, progress=progress,
-                                                        frame_offset_deg=expected_offset_deg)
+                                                        frame_offset_deg=expected_offset_deg,
+                                                        adc_clock_ppm=adc_clock_ppm)
     tp = info.test_point
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (too short, or every revolution "
@@ -724,6 +728,11 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     res = tdc_from_pressure(config.geometry, *cont, processing_offset_deg=expected_offset_deg,
                             expected_offset_deg=expected_offset_deg, cylinders=getattr(config, "cylinders", None))
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
+    first, step, p_bar = cont
+    order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                  getattr(config, "cylinders", None))
+    if order is not None:  # each cylinder's window then holds another's peak: no TDC to measure
+        raise TdcError(f"{path}: {order}")
     if skipped:
         res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
     if res.mode is not None and res.mode != "motored":
@@ -774,6 +783,7 @@ class FiredTdcResult:
     mode: str | None = None
     speed_rpm: float | None = None
     soc_deg: float = math.nan  # median start of combustion found, deg after TDC
+    channel_order: str | None = None  # why the channels do not fit the firing order (channel_order_problem)
     method: str = ("polytropic compression fit before combustion (p = C V^-n + dp, "
                    f"TDC - {FIRED_WINDOW_START_DEG:g} deg to {SOC_MARGIN_DEG:g} deg before the start of combustion)")
 
@@ -809,6 +819,8 @@ class FiredTdcResult:
 
     def usable(self) -> str | None:
         """None when the estimate may be used, else why not."""
+        if self.channel_order is not None:
+            return "the pressure channels do not peak in the stated firing order (its warning says how they do)"
         if self.is_motored:
             return (f"the pressure shows motored cycles ({self.n_motored} of {self.n_classified} cylinder-cycles "
                     f"symmetric about their peak within {100 * MOTORED_MAX_ASYMMETRY:g} %): no combustion to fit; "
@@ -939,20 +951,26 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
                           engine: EngineDescription | None, step_deg: float, progress: bool = False,
-                          frame_offset_deg: float = 0.0) -> tuple:
+                          frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0) -> tuple:
     """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
     (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
-    a progress bar."""
+    a progress bar; ``adc_clock_ppm`` and ``engine``'s channel scalings: the analogue blocks'
+    :func:`~crankpress.process.adc.adc_correction`."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
     from ..recording.reader import open_recording
+    from .adc import adc_correction
     from .coalesce import coalesce
     from .offline import COALESCE_S, raw_topics, read_blocks
     from .pipeline import PipelineConfig, run
 
     rec = open_recording(path)
     info = RecordingInfo.from_recording(rec)
+    try:
+        adc = adc_correction(info, engine if engine is not None else info.engine, adc_clock_ppm)
+    except ValueError as e:
+        raise TdcError(str(e)) from None
     try:
         topics = raw_topics(info)
     except ValueError as e:
@@ -963,7 +981,8 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     skipped: list[str] = []
     t0_ns, t1_ns = rec.time_range_ns()
     with bar((t1_ns - t0_ns) / 1e9, f"analysing {Path(path).name}", quiet=not progress) as shown:
-        for d in run(track_data(coalesce(read_blocks(rec, topics), COALESCE_S), shown, every_s=0.5), config):
+        raw = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
+        for d in run(track_data(raw, shown, every_s=0.5), config):
             if isinstance(d, B.CylinderPressure):
                 pressure.append(d)
             elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
@@ -973,9 +992,10 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
 
 def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                           engine: EngineDescription | None = None, step_deg: float = 0.2,
-                          progress: bool = False) -> FiredTdcResult:
+                          progress: bool = False, adc_clock_ppm: float = 0.0) -> FiredTdcResult:
     """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
-    from the compression before combustion (:func:`fired_tdc_from_pressure`).
+    from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
+    the ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
     Raises
     ------
@@ -983,11 +1003,17 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         No cylinder pressure came out of processing.
     """
     config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg, progress=progress)
+                                                        step_deg=step_deg, progress=progress,
+                                                        adc_clock_ppm=adc_clock_ppm)
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                        f"revolution excluded{': ' + skipped[0] if skipped else ''})")
     res = fired_tdc_from_pressure(config.geometry, *cont, cylinders=config.cylinders)
+    first, step, p_bar = cont
+    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                              config.cylinders)
+    if res.channel_order is not None:
+        res.warnings.append(res.channel_order)
     tp = info.test_point
     res.mode, res.speed_rpm = tp.get("mode"), tp.get("speed_rpm")
     if res.mode is not None and (res.mode == "motored") != res.is_motored and res.n_classified:
@@ -1016,20 +1042,72 @@ TDC_CHECK_STEPS_DEG = (1.0, 0.2)
 
 @dataclass
 class PressureSample:
-    """A listener of the chain keeping the first engine cycles of
-    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning`):
-    enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of ``n_cylinders`` indicated cylinders, and one more
-    (a cylinder-cycle's window reaches into the engine cycles beside it)."""
+    """A listener of the chain keeping the first and the last engine cycles of
+    :class:`~crankpress.recording.blocks.CylinderPressure` (for :func:`stated_offset_warning` and
+    :func:`clock_drift_warning`): at each end enough for :data:`TDC_CHECK_CYLINDER_CYCLES` of
+    ``n_cylinders`` indicated cylinders, and one more (a cylinder-cycle's window reaches into the
+    engine cycles beside it). ``tail`` holds the last ones not in ``blocks``."""
 
     n_cylinders: int = 1
     blocks: list = field(default_factory=list)
+    tail: collections.deque = field(default_factory=collections.deque)
+    #: The kinematics that carry the first cycles, and the last few (the crank speed at their TDCs).
+    kinematics: list = field(default_factory=list)
+    kinematics_tail: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))
+
+    @property
+    def limit(self) -> int:
+        """Engine cycles kept at each end."""
+        return 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
 
     def __call__(self, block: object) -> None:
-        from ..recording.blocks import CylinderPressure
+        from ..recording.blocks import CylinderPressure, Kinematics
 
-        limit = 1 + math.ceil(TDC_CHECK_CYLINDER_CYCLES / max(self.n_cylinders, 1))
-        if isinstance(block, CylinderPressure) and len(self.blocks) < limit:
+        if isinstance(block, Kinematics):  # released after the pressure they carry: keep the first three
+            if len(self.kinematics) < 3:
+                self.kinematics.append(block)
+            self.kinematics_tail.append(block)
+            return
+        if not isinstance(block, CylinderPressure):
+            return
+        if len(self.blocks) < self.limit:
             self.blocks.append(block)
+            return
+        self.tail.append(block)
+        if len(self.tail) > self.limit:
+            self.tail.popleft()
+
+    def tdc_speed_ratio(self, geom: EngineGeometry, cylinders: Sequence[int] | None) -> float:
+        """The crank speed at the firing TDCs of the kept cycles over the mean speed between the first and
+        the last, 1 when not known: what turns a drift measured in crank degrees at TDC into one in time
+        (the crank turns slower through a firing TDC than on average: 2-3 % on a three-cylinder)."""
+        at_tdc = [w for blocks, kin in ((self.blocks, self.kinematics), (self.tail, self.kinematics_tail))
+                  if (w := _speed_at_tdcs_deg_s(geom, blocks, kin, cylinders)) is not None]
+        if len(at_tdc) != 2 or not self.blocks or not self.tail:
+            return 1.0
+        dt = float(np.mean([b.time_s for b in self.tail])) - float(np.mean([b.time_s for b in self.blocks]))
+        turned = float(np.mean([b.theta0_deg for b in self.tail])) - float(np.mean([b.theta0_deg for b in self.blocks]))
+        if not (dt > 0 and turned > 0):
+            return 1.0
+        return float(np.mean(at_tdc)) / (turned / dt)
+
+
+def _speed_at_tdcs_deg_s(geom: EngineGeometry, blocks: Sequence, kinematics: Sequence,
+                         cylinders: Sequence[int] | None) -> float | None:
+    """The mean crank speed at the firing TDCs of the indicated cylinders in ``blocks``' engine cycles,
+    from ``kinematics`` (deg/s); None where they do not cover them."""
+    found: list[float] = []
+    for b in blocks:
+        cyls = list(cylinders or range(1, b.pressure_bar.shape[1] + 1))
+        for cyl in cyls:
+            tdc = geom.firing_tdc_deg[cyl - 1]
+            angle = tdc + CYCLE_DEG * math.ceil((b.theta0_deg - tdc) / CYCLE_DEG)
+            for k in kinematics:
+                theta = (k.first_index + np.arange(len(k))) * k.step_deg + k.frame_offset_deg
+                if len(k) > 1 and theta[0] <= angle <= theta[-1]:
+                    found.append(math.degrees(float(np.interp(angle, theta, k.omega_rad_s))))
+                    break
+    return float(np.mean(found)) if found else None
 
 
 def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
@@ -1060,24 +1138,209 @@ def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np
     return out
 
 
+def fired_check(geom: EngineGeometry, blocks: Sequence[CylinderPressure],
+                cylinders: Sequence[int] | None) -> FiredTdcResult | None:
+    """The fired-cycle TDC estimate of the checks below from ``blocks`` (a few consecutive engine
+    cycles, each cylinder-cycle pegged again in a frame of its own, :data:`TDC_CHECK_STEPS_DEG`);
+    None without blocks."""
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    first, step, p = cont
+    return fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
+                                   steps_deg=TDC_CHECK_STEPS_DEG)
+
+
 def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Sequence[CylinderPressure],
-                          cylinders: Sequence[int] | None, fix: str) -> str | None:
+                          cylinders: Sequence[int] | None, fix: str, *,
+                          fired: FiredTdcResult | None = None) -> str | None:
     """A warning when the fired cycles of ``blocks`` (processed with the stated offset) put the TDC
     more than :data:`TDC_DISAGREE_DEG` from where ``stated_deg`` puts it, else None (also for motored
     cycles, and when no fired estimate is usable: too few or too scattered cycles).
 
     The blocks are in the frame of the stated offset, so :func:`fired_tdc_from_pressure` measures the
     residual: the estimate is ``stated + residual``. ``fix``: the command that makes it right.
+    ``fired``: :func:`fired_check` of ``blocks``, when the caller has it already.
     """
-    cont = _continuous_pressure(blocks)
-    if cont is None:
-        return None
-    first, step, p = cont
-    res = fired_tdc_from_pressure(geom, first, step, _repegged(geom, first, step, p, cylinders), cylinders=cylinders,
-                                  steps_deg=TDC_CHECK_STEPS_DEG)
-    if res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
+    res = fired if fired is not None else fired_check(geom, blocks, cylinders)
+    if res is None or res.usable() is not None or not abs(res.offset_deg) > TDC_DISAGREE_DEG:
         return None
     estimate = _wrap_180(stated_deg + res.offset_deg)
     return (f"the stated tdc_offset_deg = {stated_deg:+.2f} deg disagrees with the fired-cycle estimate "
             f"{estimate:+.2f} deg ({res.n} cylinder-cycles, spread {res.std_deg:.2f} deg; more than "
             f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")
+
+
+#: A fired-cycle TDC that moves by more than this from the first engine cycles of a record to its last
+#: is warned about as a clock drift, deg (and by more than CLOCK_DRIFT_SIGMAS standard errors of the
+#: difference). Set before looking at data: both estimates share the estimator's bias (wall heat, blow-by),
+#: so only its noise and a change of the engine's state remain, a few tenths of a degree; a drift of 1 deg
+#: at the end is 0.5 deg on average, about 1 % of net IMEP.
+CLOCK_DRIFT_MIN_DEG = 1.0
+CLOCK_DRIFT_SIGMAS = 4.0
+
+
+#: A fit of the last cycles that fails is made again where their peaks have moved to, when that is further
+#: than this from the first cycles' (the fit searches -25..+15 deg about the expected TDC), deg.
+PEAK_SHIFT_REFIT_DEG = 10.0
+
+
+def _peak_after_tdc_deg(geom: EngineGeometry, blocks: Sequence[CylinderPressure],
+                        cylinders: Sequence[int] | None) -> float | None:
+    """The median angle of the pressure peaks of ``blocks`` after their cylinders' firing TDCs, deg (every
+    engine cycle and column with a peak :data:`CHANNEL_PEAK_RISE_BAR` above its median); None without one."""
+    at: list[float] = []
+    for b in blocks:
+        cyls = list(cylinders or range(1, b.pressure_bar.shape[1] + 1))
+        for col, cyl in enumerate(cyls):
+            seg = b.pressure_bar[:, col]
+            if not np.all(np.isfinite(seg)) or not seg.max() - np.median(seg) > CHANNEL_PEAK_RISE_BAR:
+                continue
+            peak = b.theta0_deg + b.step_deg * int(np.argmax(seg))
+            at.append(float(_wrap_360(peak - geom.firing_tdc_deg[cyl - 1])))
+    return float(np.median(at)) if at else None
+
+
+def _median_se_deg(res: FiredTdcResult) -> float:
+    """Standard error of the median offset of ``res``, deg (1.25 sigma / sqrt(n): a median's)."""
+    return 1.25 * res.std_deg / math.sqrt(max(res.n, 1))
+
+
+def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPressure],
+                        last_blocks: Sequence[CylinderPressure], cylinders: Sequence[int] | None,
+                        sample_rate_hz: float | None, fix: str, *,
+                        first: FiredTdcResult | None = None, tdc_speed_ratio: float = 1.0,
+                        applied_ppm: float = 0.0) -> str | None:
+    """A warning when the fired-cycle TDC of the last engine cycles lies more than
+    :data:`CLOCK_DRIFT_MIN_DEG` (and :data:`CLOCK_DRIFT_SIGMAS` standard errors) from that of the first,
+    else None (also when either estimate is unusable, or the two samples overlap).
+
+    The pressure is placed on the crank by time: an ADC whose sample clock runs ``e`` off the rate
+    it states (a rate entered wrong, two devices on unsynchronised crystals: tens of ppm) puts each
+    sample ``e t`` late, so every angle drifts by ``e`` times the crank angle turned since the start
+    (50 ppm: 14 deg after 32 s at 1500 rpm, net IMEP 35 % off at the end), while Pmax stays right.
+    The drift over the crank angle between the two samples gives ``e``, divided by ``tdc_speed_ratio``
+    (:meth:`PressureSample.tdc_speed_ratio`: the drift is measured at TDC, where the crank turns slower
+    than on average). ``first``: :func:`fired_check` of ``first_blocks``, when the caller has it already;
+    ``applied_ppm``: the clock the samples were placed by already (``--adc-clock-ppm``), which the
+    warning adds to what it finds.
+    """
+    from .adc import adc_clock_problem
+
+    if not first_blocks or not last_blocks or last_blocks[0].theta0_deg <= first_blocks[-1].theta0_deg:
+        return None
+    a = first if first is not None else fired_check(geom, first_blocks, cylinders)
+    if a is None or a.usable() is not None:
+        return None
+    b = fired_check(geom, last_blocks, cylinders)
+    shift_deg = 0.0
+    if b is None or b.usable() is not None:
+        # drifted beyond the fit's search range (hundreds of ppm): look again where the peaks have moved to
+        pa, pb = _peak_after_tdc_deg(geom, first_blocks, cylinders), _peak_after_tdc_deg(geom, last_blocks, cylinders)
+        if pa is None or pb is None or not abs(pb - pa) > PEAK_SHIFT_REFIT_DEG:
+            return None
+        step = last_blocks[0].step_deg
+        shift_deg = step * round((pb - pa) / step)
+        b = fired_check(geom, [replace(x, theta0_deg=x.theta0_deg - shift_deg) for x in last_blocks], cylinders)
+        if b is None or b.usable() is not None:
+            return None
+    drift_deg = b.offset_deg - shift_deg - a.offset_deg
+    se_deg = math.hypot(_median_se_deg(a), _median_se_deg(b))
+    if not (abs(drift_deg) > CLOCK_DRIFT_MIN_DEG and abs(drift_deg) > CLOCK_DRIFT_SIGMAS * se_deg):
+        return None
+    turned_deg = (float(np.mean([x.theta0_deg for x in last_blocks]))
+                  - float(np.mean([x.theta0_deg for x in first_blocks])))
+    # a later TDC estimate (offset down) means the samples sit later on the crank than they were taken
+    ppm = applied_ppm - 1e6 * drift_deg / turned_deg / (tdc_speed_ratio if tdc_speed_ratio > 0 else 1.0)
+    rate = (f" ({sample_rate_hz * (1 + 1e-6 * ppm):.8g} S/s for the stated {sample_rate_hz:.8g})"
+            if sample_rate_hz else "")
+    done = f" (with --adc-clock-ppm {applied_ppm:+g} applied)" if applied_ppm else ""
+    return (f"the pressure drifts against the crank{done}: its fired-cycle TDC moves {-drift_deg:+.2f} deg (standard "
+            f"error {se_deg:.2f}) from the first engine cycles to the last, {turned_deg / CYCLE_DEG:.0f} cycles "
+            f"later, as if the ADC's clock ran {abs(ppm):.0f} ppm {'fast' if ppm > 0 else 'slow'} against the "
+            f"counters'{rate}: every angle, net IMEP and MFB drift with it, Pmax does not; check {fix}"
+            + (f", or process it again with `--adc-clock-ppm {ppm:+.0f}`" if adc_clock_problem(ppm) is None else ""))
+
+
+#: The pressure channels' peaks, relative to each other, may lie this far from where the stated firing
+#: TDCs put them before the channel order is warned about, deg. Set before looking at data: cylinders
+#: differ in combustion phasing by a few degrees, a misfiring one peaks at TDC instead of 5-25 deg after
+#: it; the next firing TDC of another cylinder lies 720 / n deg away (90 on an eight-cylinder).
+CHANNEL_ORDER_TOLERANCE_DEG = 40.0
+#: A channel's peak counts when it rises this far above the median of its cycle (bar) and lies within
+#: CHANNEL_PEAK_SPREAD_DEG of the same angle in every cycle of the sample: a dead or noisy channel
+#: has no peak to place.
+CHANNEL_PEAK_RISE_BAR = 2.0
+CHANNEL_PEAK_SPREAD_DEG = 20.0
+
+
+def _wrap_360(x: float | np.ndarray) -> float | np.ndarray:
+    """``x`` wrapped into (-360, 360] deg (the engine cycle)."""
+    return CYCLE_DEG / 2 - np.mod(CYCLE_DEG / 2 - x, CYCLE_DEG)
+
+
+def channel_order_warning(blocks: Sequence[CylinderPressure], firing_tdc_deg: Sequence[float],
+                          cylinders: Sequence[int] | None, names: Sequence[str] | None = None) -> str | None:
+    """A warning when the pressure channels of ``blocks`` do not peak in the order the stated firing
+    TDCs give their cylinders, else None.
+
+    Each channel's peak is placed in every engine cycle of ``blocks`` (the first ones the chain kept)
+    and taken relative to the first channel's; the stated firing TDCs (``firing_tdc_deg`` of the
+    engine's cylinders, ``cylinders`` the cylinder of each column) give where they should lie. Combustion
+    phasing is about the same in every cylinder, so a channel further than
+    :data:`CHANNEL_ORDER_TOLERANCE_DEG` from its place is on another cylinder than its name says
+    (swapped at the amplifier), or the firing order is wrong; either way every per-cylinder figure is,
+    and the TDC offset estimated from such cycles too. Channels without a clear peak are left out;
+    fewer than two left: None.
+    """
+    cont = _continuous_pressure(blocks)
+    if cont is None:
+        return None
+    return channel_order_problem(*cont, firing_tdc_deg, cylinders, names)
+
+
+def channel_order_problem(first: int, step: float, p: np.ndarray, firing_tdc_deg: Sequence[float],
+                          cylinders: Sequence[int] | None, names: Sequence[str] | None = None) -> str | None:
+    """:func:`channel_order_warning` of a continuous record (``first`` index, ``step`` deg, ``p`` bar of
+    shape (n, columns), NaN in its gaps: :func:`_continuous_pressure`)."""
+    n, n_col = p.shape
+    cyls = list(cylinders or range(1, n_col + 1))
+    names = list(names or [f"p_cyl{c}" for c in cyls])
+    per = int(round(CYCLE_DEG / step))
+    peaks: dict[int, float] = {}
+    for col in range(n_col):
+        at: list[float] = []
+        for k0 in range(0, n - per + 1, per):
+            seg = p[k0:k0 + per, col]
+            if not np.all(np.isfinite(seg)) or not seg.max() - np.median(seg) > CHANNEL_PEAK_RISE_BAR:
+                continue
+            at.append(float(step * (first + k0 + int(np.argmax(seg)))))
+        if not at:
+            continue
+        rel = np.asarray(_wrap_360(np.asarray(at) - at[0])) + at[0]
+        if rel.max() - rel.min() <= CHANNEL_PEAK_SPREAD_DEG:
+            peaks[col] = float(np.median(rel))
+    if len(peaks) < 2:
+        return None
+    ref = min(peaks)
+    seen = {col: float(_wrap_360(peaks[col] - peaks[ref])) for col in sorted(peaks)}
+    stated = {col: float(_wrap_360(firing_tdc_deg[cyls[col] - 1] - firing_tdc_deg[cyls[ref] - 1])) for col in seen}
+    off = [col for col in seen if abs(float(_wrap_360(seen[col] - stated[col]))) > CHANNEL_ORDER_TOLERANCE_DEG]
+    if not off:
+        return None
+    base = firing_tdc_deg[cyls[ref] - 1]
+    implied = [float(np.mod(base + seen[col], CYCLE_DEG)) for col in seen]
+    even = CYCLE_DEG / len(firing_tdc_deg)
+    if all(abs(v / even - round(v / even)) * even <= 15.0 for v in implied):
+        implied = [float(np.mod(round(v / even) * even, CYCLE_DEG)) for v in implied]
+        order = "[" + ", ".join(f"{v:g}" for v in implied) + "]"
+    else:
+        order = "about [" + ", ".join(f"{v:.0f}" for v in implied) + "]"
+    listed = ", ".join(f"{names[col]} {np.mod(seen[col], CYCLE_DEG):.0f} deg after it (stated "
+                       f"{np.mod(stated[col], CYCLE_DEG):.0f})" for col in seen if col != ref)
+    whose = "cylinders " + ", ".join(str(cyls[col]) for col in seen)
+    return (f"the pressure channels do not peak in the stated firing order: after {names[ref]}'s peak, {listed}; "
+            f"either the channels are not on the cylinders their names say (swapped "
+            f"at the amplifier?) or the firing order is wrong (firing_tdc_deg of {whose} = {order} matches the "
+            "pressures): every per-cylinder figure is wrong until one is fixed, and no TDC offset can be measured "
+            "from these cycles")
