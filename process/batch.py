@@ -44,12 +44,15 @@ __all__ = ["run_batch", "BatchSummary", "BatchJob", "TaskResult", "process_task"
            "up_to_date", "code_version", "format_batch_summary", "inputs_root", "parse_scheduler", "MANIFEST_DIR",
            "DERIVED_DIR",
            "BatchError", "WORKER_MEMORY_LIMIT_BYTES", "CONNECT_TIMEOUT_S",
-           "ALLOWED_FAILURES", "check_shared_inputs"]
+           "ALLOWED_FAILURES", "check_shared_inputs", "check_writable", "campaign_root", "CAMPAIGN_FILE"]
 
 #: The manifests' folder under ``out`` (one JSON file a recording, written last).
 MANIFEST_DIR = ".crankpress-batch"
 #: The derived recordings' folder under ``out`` (the inputs' folders below it).
 DERIVED_DIR = "derived"
+#: The file under ``out`` that holds the campaign's folder, the common folder of its first batch's inputs:
+#: every later batch into ``out`` names its recordings relative to it (:func:`campaign_root`).
+CAMPAIGN_FILE = ".crankpress-campaign.json"
 #: Memory a worker of a LocalCluster may use at most, bytes (or its share of the machine's memory
 #: when that is less): a task streams its recording through the chain in ~4 s runs and holds one
 #: recording's per-cycle figures (and, with a model, its cycles' angle-domain arrays): tens of MB.
@@ -94,11 +97,12 @@ class TaskResult:
 
     key: str
     src: Path
-    status: str  # "processed" or "skipped"
+    status: str  # "processed", "skipped" (up to date) or "left_out" (a crankpress output, not a raw recording)
     task_s: float = 0.0  # time in the worker, s
     rows: int = 0  # rows of its partition
     notes: list = field(default_factory=list)  # warnings of its processing
     peak_rss_mb: float = 0.0  # the worker process's peak resident memory so far, MB
+    source_sha256: str = ""  # of the recording (processed or skipped; "" when left out)
 
 
 @dataclass
@@ -107,6 +111,7 @@ class BatchSummary:
 
     processed: list = field(default_factory=list)  # Path of every recording processed
     skipped: list = field(default_factory=list)  # Path of every recording whose outputs were up to date
+    left_out: list = field(default_factory=list)  # (Path, reason) of every input that is a crankpress output
     failed: list = field(default_factory=list)  # (Path, reason) of every recording that failed
     wall_s: float = 0.0  # the batch's wall time, s (the call to the last result)
     startup_s: float = 0.0  # of it, until the cluster was ready and every worker warmed, s
@@ -116,6 +121,7 @@ class BatchSummary:
     notes: dict = field(default_factory=dict)  # warning line -> how many recordings had it
     peak_rss_mb: float = 0.0  # the largest peak resident memory a worker reported, MB
     rows: int = 0  # rows written into the campaign table this run
+    same_file: list = field(default_factory=list)  # tuples of the inputs (2 or more) that are one file's bytes
 
     @property
     def ok(self) -> bool:
@@ -243,16 +249,22 @@ def process_task(job: BatchJob) -> TaskResult:
     Exception
         Whatever reading or processing the file raised (a corrupt, truncated or foreign file).
     """
+    from ..recording.info import read_info
     from .cycle_table import cycle_table, write_partition
     from .derived import sha256_of
     from .offline import figure_warnings, process_file, refuse_unusable
 
     start = time.perf_counter()
+    made_by = read_info(job.src).output_of  # a file processed in place, matched by "**/*.mcap"
+    if made_by is not None:
+        return TaskResult(job.key, job.src, "left_out", time.perf_counter() - start,
+                          notes=[f"{made_by}, not a raw recording"], peak_rss_mb=_peak_rss_mb())
     sha = sha256_of(job.src)
     mpath = manifest_path(job.out, job.key)
     previous = _read_manifest(mpath)
     if not job.force and up_to_date(job, sha, previous):
-        return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb())
+        return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb(),
+                          source_sha256=sha)
     for p in (job.derived, job.predicted):
         if p is not None and p.exists() and not _is_ours(p, sha, previous, job.out):
             raise BatchError(f"{p} exists and is not an output of crankpress batch for {job.src}; crankpress never "
@@ -286,7 +298,7 @@ def process_task(job: BatchJob) -> TaskResult:
         rows = table.num_rows
     _write_json_atomic(mpath, manifest_of(job, sha, outputs))
     return TaskResult(job.key, job.src, "processed", time.perf_counter() - start, rows,
-                      [n for n in notes if n.startswith("warning")], _peak_rss_mb())
+                      [n for n in notes if n.startswith("warning")], _peak_rss_mb(), sha)
 
 
 # ---- the cluster ----
@@ -469,7 +481,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     check_shared_inputs(encoder=encoder, tooth_calibration=tooth_calibration, engine=engine)
     out = Path(out).resolve()
     srcs = [Path(p).resolve() for p in inputs]
-    root = inputs_root(srcs)
+    root = campaign_root(out, srcs)
     ins = {"encoder_sha256": encoder, "tooth_calibration_sha256": tooth_calibration, "engine_sha256": engine}
     inputs_sha256 = [(k, files_sha256([Path(p)]) if p is not None else None) for k, p in ins.items()]
     model_set = [Path(model), *model_files] if model is not None else []
@@ -490,12 +502,16 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         twice = sorted({k for k in keys if keys.count(k) > 1})
         raise ValueError(f"two inputs have the key {twice[0]} (the same path but for the suffix); rename one")
     out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)  # before the cluster starts: not one failure a recording, then no summary
+    if not (out / CAMPAIGN_FILE).exists():
+        _write_json_atomic(out / CAMPAIGN_FILE, {"campaign": 1, "inputs_root": str(root)})
     summary = BatchSummary(scheduler=address or f"local:{n_workers}")
     with _client(address, n_workers, warm) as client:
         summary.startup_s = time.perf_counter() - start
         summary.workers = len(client.scheduler_info(n_workers=-1)["workers"])
         waiting = list(reversed(jobs))
         futures: dict[Any, BatchJob] = {}
+        by_sha: dict[str, list[Path]] = {}
         running = as_completed()
 
         def submit() -> None:  # as many tasks in flight as the workers have threads, no more (see the docs)
@@ -516,10 +532,18 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                     res: TaskResult = future.result()
                     if res.status == "skipped":
                         summary.skipped.append(job.src)
+                    elif res.status == "left_out":
+                        summary.left_out.append((job.src, res.notes[0]))
+                        _forget(job)
+                        if echo is not None:
+                            echo(f"left out: {job.src}: {res.notes[0]}")
+                        res.notes = []
                     else:
                         summary.processed.append(job.src)
                         summary.task_s[job.src] = res.task_s
                         summary.rows += res.rows
+                    if res.source_sha256:
+                        by_sha.setdefault(res.source_sha256, []).append(job.src)
                     for n in res.notes:
                         summary.notes[n] = summary.notes.get(n, 0) + 1
                     summary.peak_rss_mb = max(summary.peak_rss_mb, res.peak_rss_mb)
@@ -531,7 +555,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                         echo(f"failed: {job.src}: {reason.splitlines()[0]}")
                 minutes = (time.perf_counter() - start) / 60.0
                 done = len(summary.processed) + len(summary.skipped)
-                shown.set_postfix_str(f"done {len(summary.processed)}, skipped {len(summary.skipped)}, failed "
+                shown.set_postfix_str(f"done {len(summary.processed)}, skipped "
+                                      f"{len(summary.skipped) + len(summary.left_out)}, failed "
                                       f"{len(summary.failed)}, {done / minutes:.1f}/min", refresh=False)
                 shown.update(1)
                 submit()
@@ -541,6 +566,9 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     summary.failed.sort(key=lambda f: order[f[0]])
     summary.processed.sort(key=order.__getitem__)
     summary.skipped.sort(key=order.__getitem__)
+    summary.left_out.sort(key=lambda f: order[f[0]])
+    summary.same_file = sorted((tuple(sorted(paths, key=order.__getitem__)) for paths in by_sha.values()
+                                if len(paths) > 1), key=lambda names: order[names[0]])
     write_failures([(str(p), r.splitlines()[0]) for p, r in summary.failed], out)
     summary.wall_s = time.perf_counter() - start
     return summary
@@ -569,6 +597,53 @@ def check_shared_inputs(*, encoder: Path | None = None, tooth_calibration: Path 
         load_engine(engine)
 
 
+def campaign_root(out: Path, srcs: Sequence[Path]) -> Path:
+    """The folder a batch into ``out`` names its recordings relative to (their table keys, derived files
+    and manifests): the one ``out``'s :data:`CAMPAIGN_FILE` holds (the common folder of the first batch's
+    inputs), else the common folder of ``srcs`` (absolute). A later batch of part of the campaign
+    (``"runs/day1/*.mcap"`` after ``"runs/**/*.mcap"``) so finds its recordings up to date under the same
+    keys, instead of processing them again under shorter ones beside the first rows.
+
+    Raises
+    ------
+    BatchError
+        An input lies outside the campaign's folder (its key would not be the campaign's), naming it.
+    """
+    doc = _read_manifest(out / CAMPAIGN_FILE)
+    stored = doc.get("inputs_root") if doc is not None else None
+    if not isinstance(stored, str):
+        return inputs_root(srcs)
+    root = Path(stored)
+    outside = [p for p in srcs if not p.is_relative_to(root)]
+    if outside:
+        more = f" (and {len(outside) - 1} more)" if len(outside) > 1 else ""
+        raise BatchError(f"--out {out}: holds the campaign of the recordings under {root} (its table, derived files "
+                         f"and manifests are named by the paths below it, {out / CAMPAIGN_FILE}); {outside[0]}{more} "
+                         f"lies outside it: give these recordings another --out, or move them under {root}")
+    return root
+
+
+def check_writable(out: Path) -> None:
+    """Whether the batch can write into the folder ``out``: a file created there and removed again.
+
+    Raises
+    ------
+    ValueError
+        ``out`` is read-only (a read-only mount, no write permission, a full disk), naming ``--out``
+        and the system's reason.
+    """
+    from ..recording.output import temp_name
+
+    probe = out / temp_name("crankpress-batch-probe", os.urandom(4).hex(), hidden=True)
+    try:
+        probe.open("xb").close()
+    except OSError as exc:
+        raise BatchError(f"--out {out}: cannot write into this folder ({exc.strerror or exc}); crankpress batch "
+                         "writes the derived recordings, the table and its manifests there: give a folder you "
+                         "can write to") from None
+    probe.unlink(missing_ok=True)
+
+
 def _forget(job: BatchJob) -> None:
     """After ``job`` failed: its manifest and table partition removed (a stale partition would stay in
     the campaign table as if it were current; the recording is redone next time)."""
@@ -590,10 +665,12 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
     the warnings (each once, with how many recordings had it), and every failure with its reason."""
     from ..wording import fit, plural, seconds
 
-    total = len(s.processed) + len(s.skipped) + len(s.failed)
+    total = len(s.processed) + len(s.skipped) + len(s.left_out) + len(s.failed)
     per_min = total / (s.wall_s / 60.0) if s.wall_s > 0 else float("inf")
     lines = [f"batch of {plural(total, 'recording')} on {plural(s.workers, 'worker')} ({s.scheduler}) into {out}",
-             f"  processed {len(s.processed)}, skipped {len(s.skipped)} (up to date), failed {len(s.failed)}",
+             f"  processed {len(s.processed)}, skipped {len(s.skipped)} (up to date), "
+             + (f"left out {len(s.left_out)} (crankpress outputs, not raw recordings), " if s.left_out else "")
+             + f"failed {len(s.failed)}",
              f"  wall time {seconds(s.wall_s)} ({seconds(s.startup_s)} of it starting the workers), "
              f"{per_min:.1f} recordings/min"]
     if s.task_s:
@@ -604,6 +681,13 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
         lines.append(f"  peak memory of a worker {s.peak_rss_mb:.0f} MB")
     for note, n in sorted(s.notes.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {n} of {plural(len(s.processed), 'recording')}: {note}")
+    for names in s.same_file:
+        lines.append(f"  the same file (one SHA-256) under {len(names)} names, so the table holds its cycles "
+                     f"{len(names)} times (the rows share source_sha256; keep one name): "
+                     + ", ".join(str(p) for p in names))
+    if s.left_out:
+        lines.append("  left out (give the raw recordings they were made from, or patterns that do not match them):")
+        lines.extend(f"    {p}: {r}" for p, r in s.left_out)
     if s.failed:
         lines.append(f"  failed ({out / 'failures.parquet'}):")
         lines.extend(f"    {p}: {r}" for p, r in s.failed)

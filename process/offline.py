@@ -36,7 +36,7 @@ from ..recording.info import (
 )
 from ..recording.output import OutputKind, check_output
 from ..recording.reader import open_recording
-from ..wording import factor, seconds
+from ..wording import factor, seconds, shell_word
 from .adc import AdcCorrection, adc_correction
 
 if TYPE_CHECKING:
@@ -357,7 +357,7 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
         first = fired_check(config.geometry, sample.blocks, indicated)
         if stated_offset and config.tdc_offset_deg is not None and order is None:
             found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
-                                               f"crankpress tdc {src} --fired", fired=first))
+                                               f"crankpress tdc {shell_word(src)} --fired", fired=first))
         sensors = info.metadata.get("sensors")
         adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
         rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None

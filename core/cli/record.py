@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..wording import factor, seconds
+from ..wording import factor, seconds, shell_word
 from .engine import add_engine_option
 from .options import (
     FINITE_FLOAT,
@@ -307,7 +307,9 @@ def run_record(args: argparse.Namespace) -> int:
     starting(f"recording {out}" + (" (simulated test bed)" if args.source.startswith("sim") else ""))
     source = _make_source(args)
     extra = {} if args.source == "sim" else _engine_metadata(args, source)
-    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)))
+    kind = source.recording_kind() if hasattr(source, "recording_kind") else None
+    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
+                             teeth=kind is not None and kind.chain == "teeth")
     listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
     live: LivePipeline | None = None
     derived: Recorder | None = None
@@ -362,7 +364,7 @@ def run_record(args: argparse.Namespace) -> int:
     for err in summary.listener_errors:
         print(f"  warning: live listener dropped: {err}")
     _print_stream_counts(source)
-    print(f"next: crankpress info {out}")
+    print(f"next: crankpress info {shell_word(out)}")
     return say_interrupted(out, summary, stopped)
 
 
@@ -504,7 +506,7 @@ def run_import(args: argparse.Namespace) -> int:
     notes = getattr(source, "notes", None)  # what a mapped file's import decided (time column, edge lists, glitches)
     for line in notes() if callable(notes) else ():
         print(fit("  " + line))
-    print(f"next: crankpress info {args.output}")
+    print(f"next: crankpress info {shell_word(args.output)}")
     return 0
 
 
