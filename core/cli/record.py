@@ -322,11 +322,15 @@ def run_record(args: argparse.Namespace) -> int:
                 inputs=_record_inputs(args), keep_partial_as=incomplete_path(out), extra_metadata=extra)
         if live is not None:
             assert derived is not None  # made together by _live_processing
+            # every stage flushed, a stop by a signal included: the derived file then holds what
+            # `crankpress process` of the raw file kept gives (the cycles and misfire ratings the
+            # stages still held), and --results-can sends them
+            live.finish()
+            raw = out if stopped is None else (summary.kept_path or incomplete_path(out))
+            duration = read_info(raw).duration_s  # the raw recording's, stored in the processed file
+            if duration is not None:
+                derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
             if stopped is None:
-                live.finish()
-                duration = read_info(out).duration_s  # the raw recording's, stored in the processed file
-                if duration is not None:
-                    derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
                 derived.close()
             else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
                 from ..acquire.capture import mark_interrupted

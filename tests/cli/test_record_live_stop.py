@@ -1,0 +1,105 @@
+"""``record --process --results-can`` ended by a stop signal mid-run (in-process): the kept derived
+file holds what ``crankpress process`` of the kept raw file gives, message for message, marked
+interrupted, and the results on CAN are those of its every cycle (a four-cylinder engine, not the
+simulator's default three)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from crankpress.acquire.capture import request_stop
+from crankpress.cli import main
+from crankpress.process.can_results import DEFAULT_BASE_ID, can_figures, shipped_dbc_path
+from crankpress.recording.blocks import CycleMetrics
+from crankpress.recording.info import read_info
+from crankpress.recording.reader import open_recording
+
+pytestmark = pytest.mark.slow
+
+FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
+                  "firing_tdc_deg = [0.0, 240.0, 480.0]\n": "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n",
+                  '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
+
+
+def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """Every message of an MCAP file by topic: (log time, serialized bytes), in file order."""
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((m.log_time, bytes(m.data)))
+    return out
+
+
+def _kinematics(path: Path) -> dict[str, bytes]:
+    """The kinematics of a derived file, concatenated (the live file's blocks are cut otherwise)."""
+    blocks = list(open_recording(path).blocks("/derived/kinematics"))
+    return {f: np.concatenate([getattr(b, f) for b in blocks]).tobytes() for f in ("t_s", "omega_rad_s",
+                                                                                  "alpha_rad_s2")}
+
+
+def _stop_when_writing(tmp: Path, name: str, size_bytes: int) -> threading.Thread:
+    """Ask the running recording to stop, as a SIGINT does, once its partial file holds ``size_bytes``."""
+    def watch() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if any(p.stat().st_size > size_bytes for p in tmp.glob(f"{name}.*.partial")):
+                request_stop("SIGINT")  # what the SIGINT handler of `record` calls
+                return
+            time.sleep(0.05)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t
+
+
+def test_stopped_live_processing_equals_processing_the_kept_file(tmp_path):
+    assert main(["sim-config", "-o", str(tmp_path / "bed.toml")]) == 0
+    text = (tmp_path / "bed.toml").read_text()
+    for old, new in FOUR_CYLINDERS.items():
+        assert old in text
+        text = text.replace(old, new)
+    (tmp_path / "bed.toml").write_text(text)
+    out = tmp_path / "run.mcap"
+    with can.Bus(interface="virtual", channel="live-stop") as rx:
+        watcher = _stop_when_writing(tmp_path, out.name, 2_000_000)
+        rc = main(["record", "--config", str(tmp_path / "bed.toml"), "--rpm", "1700", "--load", "25",
+                   "--cycles", "2000", "--seed", "4", "--process", "--results-can", "virtual:live-stop",
+                   "-o", str(out), "-q"])
+        watcher.join()
+        frames = []
+        while (msg := rx.recv(timeout=0.2)) is not None:
+            frames.append(msg)
+    assert rc == 130
+    raw, live = tmp_path / "run.incomplete.mcap", tmp_path / "run_processed.incomplete.mcap"
+    assert not out.exists() and raw.exists() and live.exists()
+    stop = open_recording(raw).metadata["interrupted"]
+    assert stop["signal"] == "SIGINT" and 10 < stop["cycles"] < 2000  # stopped mid-run
+    assert main(["process", str(raw), "-o", str(tmp_path / "offline.mcap"), "-q"]) == 0
+
+    got, want = _messages(live), _messages(tmp_path / "offline.mcap")
+    for topic in ("/derived/cycles", "/derived/misfire", "/derived/merged", "/derived/pressure"):
+        assert len(got[topic]) == len(want[topic]) > 0 and got[topic] == want[topic], topic
+    assert _kinematics(live) == _kinematics(tmp_path / "offline.mcap")
+    kinds = [m.kind for m in open_recording(live).blocks("/events")]
+    assert kinds == [m.kind for m in open_recording(tmp_path / "offline.mcap").blocks("/events")] + ["interrupted"]
+    metrics = [b for b in open_recording(live).blocks("/derived/cycles") if isinstance(b, CycleMetrics)]
+    assert {b.cylinder for b in metrics} == {1, 2, 3, 4}
+    # the kept derived file says the duration of the kept raw one
+    assert read_info(live).duration_s == read_info(raw).duration_s is not None
+
+    # every cycle of the file went out on CAN, the last ones (still held by the stages at the stop) too
+    db = cantools.database.load_file(shipped_dbc_path())
+    per_cylinder = -(-len(can_figures()) // 3)
+    figure_frames = [f for f in frames if f.arbitration_id != DEFAULT_BASE_ID]
+    assert len(figure_frames) == per_cylinder * len(metrics)
+    status = [db.decode_message(f.arbitration_id, f.data) for f in frames if f.arbitration_id == DEFAULT_BASE_ID]
+    assert status[-1]["status_state"] == "finished"
+    assert status[-1]["status_last_cycle"] == max(b.cycle for b in metrics)
