@@ -15,9 +15,11 @@ The layout: per indicated cylinder ``c`` (1 .. :data:`MAX_CYLINDERS`) messages
 (8 bit) and up to 3 figures (classic CAN, 8 bytes) or 31 (CAN FD, 64 bytes) of 16 bit each,
 Intel byte order, unsigned raw values ``raw = round((value - offset) / scale)``. A NaN figure
 (not known for that cycle) is sent as :data:`INVALID_RAW` (0xFFFF, the value table's
-``invalid``); a figure beyond its range is saturated at the range's end. The status message
-``base`` (a rolling counter, the sender's state, the last complete cycle, the cylinders and
-the figures per cylinder) follows every complete cycle and marks the start and the end.
+``invalid``); a figure beyond its range is sent as the range's end and flagged: its message's flags
+byte carries :data:`BEYOND_RANGE_FLAG` (never a value that wraps round, nor one that passes for
+measured). The status message ``base`` (a rolling counter, the sender's state, the last complete
+cycle, the cylinders and the figures per cylinder) follows every complete cycle and marks the start
+and the end.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ResultsCanError", "FigureEncoding", "ResultsLayout", "results_layout", "results_dbc",
            "shipped_dbc_path", "ResultsEncoder", "ResultsCanSink", "open_results_bus", "parse_bus",
-           "write_results_log", "LOG_WRITERS", "DEFAULT_BASE_ID", "MAX_CYLINDERS", "INVALID_RAW", "DBC_EXTRA_HINT"]
+           "write_results_log", "LOG_WRITERS", "DEFAULT_BASE_ID", "MAX_CYLINDERS", "INVALID_RAW", "DBC_EXTRA_HINT",
+           "BEYOND_RANGE_FLAG"]
 
 #: Identifier of the status message; the figure messages follow it (:func:`results_layout`).
 DEFAULT_BASE_ID = 0x400
@@ -48,6 +51,9 @@ ID_STRIDE = 32
 INVALID_RAW = 0xFFFF
 #: Largest raw value of a known figure (the top of its range).
 MAX_RAW = INVALID_RAW - 1
+#: Bit of a figure message's flags byte: a figure of this message lay beyond its range and is sent
+#: as the range's end (the top bit of the byte, which no :class:`~crankpress.recording.blocks.CycleFlag` uses).
+BEYOND_RANGE_FLAG = 0x80
 #: Bits of a figure's raw value.
 FIGURE_BITS = 16
 #: Bytes before the figures in every figure message: the cycle counter and the flags.
@@ -263,7 +269,9 @@ def results_database(layout: ResultsLayout) -> Any:
         return [Signal(f"{prefix}_cycle_counter", 0, 8, minimum=0, maximum=255,
                        comment="engine cycle number mod 256: the frames of one cylinder and cycle carry the same"),
                 Signal(f"{prefix}_flags", 8, 8, minimum=0, maximum=255,
-                       comment=f"CycleFlag bits, why the figures cannot be right (0 = none known): {_flag_names()}")]
+                       comment=f"CycleFlag bits, why the figures cannot be right (0 = none known): {_flag_names()}; "
+                               f"{BEYOND_RANGE_FLAG}: a figure of this message lay beyond its range and is sent as "
+                               "the range's end")]
 
     messages = [Message(layout.status_id, "CP_Status", 8, [
         Signal("status_counter", 0, 8, minimum=0, maximum=255, comment="rolling counter of the status frames"),
@@ -308,10 +316,14 @@ def shipped_dbc_path() -> Path:
     return Path(str(resources.files(__package__).joinpath(SHIPPED_DBC)))
 
 
-def _raw(value: float, e: FigureEncoding) -> int:
+def _raw(value: float, e: FigureEncoding) -> tuple[int, bool]:
+    """The raw value of ``value`` and whether it lay beyond the range (then the range's end is sent)."""
+    if math.isnan(value):
+        return INVALID_RAW, False
     if not math.isfinite(value):
-        return INVALID_RAW if math.isnan(value) else (MAX_RAW if value > 0 else 0)
-    return min(max(round((value - e.offset) / e.scale_per_bit), 0), MAX_RAW)
+        return (MAX_RAW if value > 0 else 0), True
+    raw = round((value - e.offset) / e.scale_per_bit)
+    return min(max(raw, 0), MAX_RAW), not 0 <= raw <= MAX_RAW
 
 
 @dataclass(frozen=True)
@@ -367,6 +379,10 @@ class ResultsEncoder:
         self._latest: dict[int, int] = {}  # cylinder -> the newest cycle it delivered
         self._sent: int | None = None  # the newest cycle sent
         self._time_s = 0.0  # the time of the newest block sent
+        #: figures encoded beyond their range (sent as its end, their message flagged BEYOND_RANGE_FLAG)
+        self.beyond_range = 0
+        #: the first of them: (cycle, cylinder, figure, value)
+        self.first_beyond: tuple[int, int, str, float] | None = None
 
     def cycle_frames(self, m: CycleMetrics) -> list[Frame]:
         """The figure frames of one cylinder's cycle, in identifier order."""
@@ -374,12 +390,32 @@ class ResultsEncoder:
         if not msgs:
             raise ResultsCanError(f"cylinder {m.cylinder}: the results layout has messages for cylinders "
                                   f"1 .. {MAX_CYLINDERS}")
-        head = bytes((m.cycle % 256, int(m.flags) & 0xFF))
         out = []
         for frame_id, signals, packer in msgs:
-            body = packer.pack(*[_raw(float(getattr(m, name)), e) for name, e in signals])
+            raws, beyond = [], False
+            for name, e in signals:
+                value = float(getattr(m, name))
+                raw, outside = _raw(value, e)
+                raws.append(raw)
+                if outside:
+                    beyond = True
+                    self.beyond_range += 1
+                    self.first_beyond = self.first_beyond or (m.cycle, m.cylinder, name, value)
+            head = bytes((m.cycle % 256, (int(m.flags) & 0xFF) | (BEYOND_RANGE_FLAG if beyond else 0)))
+            body = packer.pack(*raws)
             out.append(Frame(frame_id, head + body + b"\x00" * (self._pad - len(body)), m.time_s))
         return out
+
+    def beyond_range_line(self) -> str | None:
+        """What was sent beyond its range (None: nothing), for the command's report."""
+        if not self.beyond_range or self.first_beyond is None:
+            return None
+        cycle, cylinder, name, value = self.first_beyond
+        e = figure_encoding(name)
+        side = f"> {e.maximum:g}" if value > e.maximum else f"< {e.minimum:g}"
+        return (f"{self.beyond_range} figure{'s' if self.beyond_range != 1 else ''} beyond the DBC's range sent as "
+                f"its end, their messages flagged 0x{BEYOND_RANGE_FLAG:X} (first: cycle {cycle} cylinder {cylinder} "
+                f"{name} = {value:g} {side} {e.unit})".replace("  ", " ").replace(" )", ")"))
 
     def status_frame(self, state: int, last_cycle: int | None, time_s: float) -> Frame:
         """The status message; ``last_cycle`` None: no cycle complete yet."""
@@ -557,7 +593,8 @@ class ResultsCanSink:
         line = f"results CAN: {self.sent} frames sent"
         if self.dropped:
             line += f", {self.dropped} refused by the bus (first: {self.error})"
-        return line
+        beyond = self.encoder.beyond_range_line()
+        return line + (f"; {beyond}" if beyond else "")
 
 
 #: The CAN logs :func:`write_results_log` writes: file suffix -> python-can's writer class.
@@ -576,17 +613,20 @@ def _log_writer(suffix: str) -> Any:
 
 
 def write_results_log(blocks: Iterable[object], path: str | Path, layout: ResultsLayout, cylinders: int, *,
-                      indicated: Sequence[int] | None = None, suffix: str | None = None) -> int:
+                      indicated: Sequence[int] | None = None, suffix: str | None = None,
+                      encoder: ResultsEncoder | None = None) -> int:
     """Write the results frames of ``blocks`` (a processed file's derived blocks) to the CAN log
     ``path``, each at its cycle's time (s of the recording); returns the frames written.
 
     ``indicated``: the cylinders whose results the blocks hold (default all); ``suffix`` (default
-    ``path``'s) chooses python-can's writer: .asc, .blf, .log, .trc, .csv.
+    ``path``'s) chooses python-can's writer: .asc, .blf, .log, .trc, .csv. ``encoder``: the
+    :class:`ResultsEncoder` to use (default a new one of ``layout``), whose ``beyond_range`` then counts
+    the figures beyond their range.
     """
     import can
 
     writer = _log_writer(suffix or Path(path).suffix)
-    encoder = ResultsEncoder(layout, cylinders, indicated)
+    encoder = encoder if encoder is not None else ResultsEncoder(layout, cylinders, indicated)
     n = 0
     with writer(str(path)) as log:
         for f in results_frames(encoder, blocks):

@@ -204,11 +204,12 @@ def add_results_log(sub: argparse._SubParsersAction) -> None:
 
 
 def run_results_log(args: argparse.Namespace) -> int:
-    from ..process.can_results import LOG_WRITERS, write_results_log
+    from ..process.can_results import LOG_WRITERS, ResultsEncoder, write_results_log
     from ..recording.blocks import CycleMetrics
     from ..recording.info import RecordingInfo, missing_data
     from ..recording.output import OutputKind, atomic_output
     from ..recording.reader import open_recording
+    from ..wording import fit
     from .options import refuses_existing
 
     out = output_or_default(args, args.file, OutputKind.CAN_LOG, RESULTS_TAG)
@@ -225,9 +226,13 @@ def run_results_log(args: argparse.Namespace) -> int:
     cylinders = RecordingInfo.from_recording(rec).engine.geometry.n_cylinders
     blocks = [b for _, _, b in rec.iter_messages([topic, "/events"])]  # the skipped cycles' markers too
     indicated = sorted({b.cylinder for b in blocks if isinstance(b, CycleMetrics)})
+    encoder = ResultsEncoder(layout, cylinders, indicated)
     with atomic_output(out, inputs=(args.file,), overwrite=args.overwrite, what=OutputKind.CAN_LOG) as tmp:
-        n = write_results_log(blocks, tmp, layout, cylinders, indicated=indicated, suffix=out.suffix)
+        n = write_results_log(blocks, tmp, layout, cylinders, indicated=indicated, suffix=out.suffix, encoder=encoder)
     print(f"wrote {out}: {n} frames")
+    beyond = encoder.beyond_range_line()
+    if beyond is not None:
+        print(fit(f"  warning: {beyond}"))
     return 0
 
 

@@ -1,6 +1,6 @@
 """The per-cycle results on CAN: the shipped DBC is the generated one, and frames of the encoder
 decode with it (cantools) to the figures within its resolution, NaN as invalid, beyond the range
-saturated; the log writer's frames read back with python-can's reader."""
+sent as its end and flagged (never wrapped); the log writer's frames read back with python-can's reader."""
 
 from __future__ import annotations
 
@@ -12,11 +12,13 @@ import cantools
 import pytest
 
 from crankpress.process.can_results import (
+    BEYOND_RANGE_FLAG,
     DEFAULT_BASE_ID,
     HOLD_CYCLES,
     INVALID_RAW,
     MAX_CYLINDERS,
     ResultsCanError,
+    ResultsCanSink,
     ResultsEncoder,
     can_figures,
     figure_encoding,
@@ -89,14 +91,53 @@ def test_figures_round_trip_within_the_resolution(shipped, fd):
         assert got["cycle_counter"] == 300 % 256 and got["flags"] == 0
     beyond = {name: (figure_encoding(name).maximum + 1e6 if i % 2 else figure_encoding(name).minimum - 1e6)
               for i, name in enumerate(can_figures())}
-    got = _decoded(db, enc.cycle_frames(_metrics(**beyond)))
+    frames = enc.cycle_frames(_metrics(**beyond))
+    got = _decoded(db, frames)
     for i, name in enumerate(can_figures()):
         e = figure_encoding(name)
         assert got[name] == pytest.approx(e.maximum if i % 2 else e.minimum, abs=1e-9), name
+    assert all(f.data[1] == BEYOND_RANGE_FLAG for f in frames)  # every message holds one: every one flagged
     infinite = {name: (math.inf if i % 2 else -math.inf) for i, name in enumerate(can_figures())}
     got = _decoded(db, enc.cycle_frames(_metrics(**infinite)))
     assert [got[n] for n in can_figures()] == pytest.approx(
         [figure_encoding(n).maximum if i % 2 else figure_encoding(n).minimum for i, n in enumerate(can_figures())])
+
+
+def test_a_figure_beyond_its_range_is_sent_as_its_end_and_flagged(shipped):
+    """A Pmax of 720.5 bar (beyond 0 .. 655.34 bar) would wrap to 65.14 bar in 16 bits: it is sent as
+    655.34 bar and its message's flags carry BEYOND_RANGE_FLAG beside the cycle's own; a value within
+    half a resolution of the end is that end, not flagged; the sink's report names the first."""
+    assert max(CycleFlag) < BEYOND_RANGE_FLAG  # the bus's bit is none of the cycle's
+    layout = results_layout()
+    enc = ResultsEncoder(layout, 6)
+    heat = figure_encoding("heat_gross_j")
+    mfb50 = figure_encoding("mfb50_deg")
+    m = replace(_metrics(cycle=41, cylinder=5, pmax_bar=720.5, mfb50_deg=mfb50.minimum - 3.0,
+                         heat_gross_j=heat.maximum + 0.4 * heat.scale_per_bit), flags=int(CycleFlag.SATURATED))
+    frames = enc.cycle_frames(m)
+    got = _decoded(shipped, frames)
+    assert got["pmax_bar"] == pytest.approx(655.34, abs=1e-9)  # not (72050 - 65536) * 0.01 = 65.14
+    assert got["mfb50_deg"] == pytest.approx(mfb50.minimum, abs=1e-9)
+    assert got["heat_gross_j"] == pytest.approx(heat.maximum, abs=1e-9)
+    per = layout.figures_per_frame
+    figures = list(can_figures())
+    outside = {figures.index("pmax_bar") // per, figures.index("mfb50_deg") // per}
+    assert figures.index("heat_gross_j") // per not in outside
+    for k, f in enumerate(frames):
+        flags = shipped.decode_message(f.frame_id, f.data)["C5_flags"]
+        assert flags == CycleFlag.SATURATED | (BEYOND_RANGE_FLAG if k in outside else 0), k
+    assert enc.beyond_range == 2
+    assert enc.beyond_range_line() == ("2 figures beyond the DBC's range sent as its end, their messages flagged "
+                                       "0x80 (first: cycle 41 cylinder 5 pmax_bar = 720.5 > 655.34 bar)")
+    with can.Bus(interface="virtual", channel="beyond-range") as bus:
+        sink = ResultsCanSink(bus, ResultsEncoder(layout, 6))
+        sink(m)
+        sink(replace(m, cycle=42, pmax_bar=80.0, mfb50_deg=8.0))
+        sink.close()  # the cycles held for the other cylinders go out
+    assert sink.encoder.beyond_range == 2  # the in-range cycle adds none
+    assert sink.summary().endswith("; 2 figures beyond the DBC's range sent as its end, their messages "
+                                   "flagged 0x80 (first: cycle 41 cylinder 5 pmax_bar = 720.5 > 655.34 bar)")
+    assert ResultsEncoder(layout, 6).beyond_range_line() is None
 
 
 def test_nan_figures_are_invalid_and_flags_are_sent(shipped):
