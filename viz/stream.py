@@ -238,6 +238,25 @@ class Viewer:
             if follower is not None:  # normally long done: it only waits for the recording to show up
                 follower.join(timeout=min(timeout_s, 2.0))
 
+    def abort(self, timeout_s: float = 2.0) -> None:
+        """End without keeping anything (the job failed): the stream disconnected, a ``save``'s
+        file removed, never committed; never raises."""
+        self._loggers = []
+        rec, self.rec = self.rec, None
+        output, self._output = self._output, None
+        try:
+            if rec is not None:
+                self._close_stream(rec, timeout_s)
+        finally:
+            if output is not None:
+                try:
+                    output.abort()
+                except OSError as exc:  # pragma: no cover - defensive
+                    self.errors.append(f"removing {output.path}: {exc}")
+            follower, self._follower = self._follower, None
+            if follower is not None:
+                follower.join(timeout=min(timeout_s, 2.0))
+
     def _close_stream(self, rec: rr.RecordingStream, timeout_s: float) -> None:
         try:
             rec.flush(timeout_sec=timeout_s)

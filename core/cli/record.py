@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from ..process.can_results import ResultsCanSink
     from ..process.pipeline import LivePipeline
     from ..recording.recorder import Recorder
+    from ..viz.stream import Viewer
 
 DEFAULT_DIR = Path("recordings")
 
@@ -306,15 +307,22 @@ def run_record(args: argparse.Namespace) -> int:
 
     starting(f"recording {out}" + (" (simulated test bed)" if args.source.startswith("sim") else ""))
     source = _make_source(args)
-    extra = {} if args.source == "sim" else _engine_metadata(args, source)
-    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)))
-    listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
+    viewer: Viewer | None = None
     live: LivePipeline | None = None
     derived: Recorder | None = None
     results: ResultsCanSink | None = None
-    if getattr(args, "process", False):
-        live, derived, results = _live_processing(args, source, out, listeners, extra)
-        listeners = [live]
+    try:  # refused before recording (the engine, the --encoder, the results bus): nothing left behind
+        extra = {} if args.source == "sim" else _engine_metadata(args, source)
+        viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)))
+        listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
+        if getattr(args, "process", False):
+            live, derived, results = _live_processing(args, source, out, listeners, extra)
+            listeners = [live]
+    except BaseException:
+        if viewer is not None:  # a --viewer save leaves no partial .rrd
+            viewer.abort()
+        source.close()  # a live source's bus, opened when it was made
+        raise
     try:
         with source:
             summary, stopped = record_interruptible(
@@ -337,12 +345,16 @@ def run_record(args: argparse.Namespace) -> int:
 
                 mark_interrupted(derived, summary, {**source.recording_metadata(), **extra})
                 derived.abort()
-    except BaseException:
+    except BaseException as exc:
+        from ..acquire.capture import NothingReceived
+
         if results is not None:
             results.close()
-        if derived is not None:
-            derived.abort()
+        if derived is not None:  # kept beside a kept recording; a live source that sent nothing leaves neither
+            derived.abort(keep=False if isinstance(exc, NothingReceived) else None)
         kept = [p for p in (incomplete_path(out), derived and derived.kept_path) if p and Path(p).exists()]
+        if viewer is not None:  # a --viewer save is kept beside a kept recording, else removed
+            viewer.close() if kept else viewer.abort()
         if kept:
             print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
         raise

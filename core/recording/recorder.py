@@ -244,20 +244,21 @@ class Recorder:
             raise
         self._output.commit()
 
-    def abort(self) -> Path | None:
+    def abort(self, keep: bool | None = None) -> Path | None:
         """End a failed recording: the file is removed, or for a live recording
         (``keep_partial_as``) finished as far as it goes and kept under that name, which
-        is returned. Safe after :meth:`close` (does nothing)."""
+        is returned; ``keep=False`` removes it in either case. Safe after :meth:`close` (does nothing)."""
+        keep = self._output.keep_partial_as is not None if keep is None else keep
         if not self._closed:
             try:
-                if self._output.keep_partial_as is not None:
+                if keep:
                     self._finish()
                 else:
                     self._closed = True
                     self._stream.close()
             except Exception:  # keep what was flushed, even if the summary cannot be written
                 self._stream.close()
-        return self._output.abort()
+        return self._output.abort(keep)
 
     def __enter__(self):
         return self

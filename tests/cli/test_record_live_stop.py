@@ -103,3 +103,28 @@ def test_stopped_live_processing_equals_processing_the_kept_file(tmp_path):
     status = [db.decode_message(f.arbitration_id, f.data) for f in frames if f.arbitration_id == DEFAULT_BASE_ID]
     assert status[-1]["status_state"] == "finished"
     assert status[-1]["status_last_cycle"] == max(b.cycle for b in metrics)
+
+
+# ---- a record refused or ended with nothing: no file left, a --viewer save's partial .rrd neither ----
+def test_a_results_bus_that_fails_leaves_no_partial_rrd(tmp_path, capsys):
+    out = tmp_path / "run.mcap"
+    assert main(["record", "--cycles", "3", "--process", "--results-can", "nosuch_interface:0",
+                 "--viewer", "save", str(tmp_path / "view.rrd"), "-o", str(out), "-q"]) == 2
+    assert "--results-can nosuch_interface:0: cannot open the bus" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # hidden .view.rrd.*.partial files included
+
+
+def test_a_live_can_recording_that_received_nothing_leaves_no_partial_rrd(tmp_path, capsys):
+    """A silent bus, the recording stopped as by SIGINT: NothingReceived, and neither a recording nor the
+    viewer's file is left."""
+    def stop_soon() -> None:
+        time.sleep(1.5)
+        request_stop("SIGINT")
+
+    t = threading.Thread(target=stop_soon, daemon=True)
+    t.start()
+    rc = main(["record", "--source", "can", "--interface", "virtual", "--channel", "live-stop-silent",
+               "--process", "--viewer", "save", str(tmp_path / "view.rrd"), "-o", str(tmp_path / "run.mcap"), "-q"])
+    t.join()
+    assert rc == 2 and "received nothing" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
