@@ -89,6 +89,17 @@ def check_results_can(args: argparse.Namespace, *, live: bool = True) -> None:
     layout_from_args(args)  # identifiers beyond the range: refused before the recording starts
 
 
+def refuse_without_pressure(args: argparse.Namespace, has_pressure: bool, what: str) -> None:
+    """Refuse ``--results-can`` for a recording (``what``) without cylinder pressure: its processing
+    derives no per-cycle figures, so the bus would carry the status frames alone."""
+    bus = getattr(args, "results_can", None)
+    if bus is None or has_pressure:
+        return
+    raise ValueError(f"--results-can {bus.interface}:{bus.channel}: {what} holds no cylinder pressure, so the "
+                     "processing derives no per-cycle figures to send (the bus would carry the status frames "
+                     "alone); leave --results-can out, or record the pressure beside the crank")
+
+
 def open_results_sink(args: argparse.Namespace, config: PipelineConfig) -> ResultsCanSink | None:
     """The sink of ``--results-can`` (None without it): the layout checked and the bus opened
     before the recording starts, every failure a one-line error naming the option."""

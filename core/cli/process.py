@@ -212,9 +212,10 @@ def run_process(args: argparse.Namespace) -> int:
                            engine=args.engine, engine_override=args.engine_override, progress=not args.quiet,
                            say=print, warn=functools.partial(print, file=sys.stderr))
     engine = plan.engine
-    from .can_results import open_replay_bus
+    from .can_results import open_replay_bus, refuse_without_pressure
     from .viewer import block_listener, open_job_viewer
 
+    refuse_without_pressure(args, plan.info.has_adc, str(args.file))
     results = open_replay_bus(args, engine.geometry.n_cylinders)  # the bus opened (or refused) before processing
 
     viewer = open_job_viewer(args, out.name)

@@ -242,8 +242,9 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
     from ..recording.output import incomplete_path
-    from .can_results import open_results_sink
+    from .can_results import open_results_sink, refuse_without_pressure
 
+    refuse_without_pressure(args, info.has_adc and config.with_pressure, f"--source {args.source}")
     results = open_results_sink(args, config)  # the bus opened (or refused) before any file is made
 
     path = processed_path(out)

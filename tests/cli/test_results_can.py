@@ -31,18 +31,23 @@ FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
                   '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
 
 
+def _four_cylinders(tmp: Path) -> Path:
+    """The simulator's configuration with a four-cylinder engine, written to ``tmp/bed.toml``."""
+    assert main(["sim-config", "-o", str(tmp / "bed.toml")]) == 0
+    text = (tmp / "bed.toml").read_text()
+    for old, new in FOUR_CYLINDERS.items():
+        assert old in text
+        text = text.replace(old, new)
+    (tmp / "bed.toml").write_text(text)
+    return tmp / "bed.toml"
+
+
 def _record_live(tmp: Path, cylinders: int, channel: str) -> tuple[list, list]:
     """Record 10 cycles with --process --results-can virtual:CHANNEL; (frames received, metrics of the file)."""
     args = ["record", "--cycles", "10", "--rpm", "1500", "--load", "15", "--process",
             "--results-can", f"virtual:{channel}", "-o", str(tmp / "run.mcap"), "-q"]
     if cylinders == 4:
-        assert main(["sim-config", "-o", str(tmp / "bed.toml")]) == 0
-        text = (tmp / "bed.toml").read_text()
-        for old, new in FOUR_CYLINDERS.items():
-            assert old in text
-            text = text.replace(old, new)
-        (tmp / "bed.toml").write_text(text)
-        args += ["--config", str(tmp / "bed.toml")]
+        args += ["--config", str(_four_cylinders(tmp))]
     with can.Bus(interface="virtual", channel=channel) as rx:
         assert main(args) == 0
         frames = []
@@ -135,6 +140,27 @@ def test_results_options_refused(tmp_path, capsys, argv, says):
     assert main(["record", "--cycles", "3", *argv, "-o", str(tmp_path / "run.mcap"), "-q"]) == 2
     assert says in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_results_of_a_recording_without_pressure_are_refused(tmp_path, capsys):
+    """A CAN tooth stream has no pressure, so no per-cycle figures: `record --source can --process
+    --results-can` and `process --results-can` of such a file are refused before anything is written,
+    not run to send the status frames alone."""
+    with can.Bus(interface="virtual", channel="no-pressure") as rx:
+        assert main(["record", "--source", "can", "--interface", "virtual", "--channel", "no-pressure-teeth",
+                     "--process", "--results-can", "virtual:no-pressure", "-o", str(tmp_path / "live.mcap"),
+                     "-q"]) == 2
+        assert ("--results-can virtual:no-pressure: --source can holds no cylinder pressure, so the processing "
+                "derives no per-cycle figures to send") in capsys.readouterr().err
+        assert not list(tmp_path.iterdir())
+        raw = tmp_path / "teeth.mcap"
+        assert main(["record", "--source", "sim-teeth", "--can", "--config", str(_four_cylinders(tmp_path)),
+                     "--crank-wheel", "36-2-1", "--cycles", "6", "-o", str(raw), "-q"]) == 0
+        capsys.readouterr()
+        assert main(["process", str(raw), "--results-can", "virtual:no-pressure", "-o",
+                     str(tmp_path / "p.mcap"), "-q"]) == 2
+        assert f"--results-can virtual:no-pressure: {raw} holds no cylinder pressure" in capsys.readouterr().err
+        assert not (tmp_path / "p.mcap").exists() and rx.recv(timeout=0.2) is None  # not a frame sent
 
 
 def test_a_bus_without_a_channel_is_refused_by_the_parser(tmp_path, capsys):
