@@ -19,6 +19,7 @@ path and a log import of the same frames give the same blocks.
 
 from __future__ import annotations
 
+import collections
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -42,6 +43,14 @@ __all__ = ["ToothStreamDecoder", "FAULT_KINDS", "WheelCheck", "tooth_times_s", "
 CHECK_REVOLUTIONS = 5
 #: A live stream whose wheel is still unclear after this many teeth is recorded as it is.
 CHECK_MAX_TEETH = 4096
+
+#: A tooth frame after which the device timer shows at least this many more tooth frames lost than
+#: the 8-bit sequence number does (half its range) follows a loss the sequence number cannot show
+#: alone (it wraps every 256 frames): 128 frames or more in a row, a bus off, a disconnected adapter.
+#: The loss is then counted from the timer, in whole turns of the sequence (see ``_hidden_loss``).
+HIDDEN_LOSS_FRAMES = 128
+#: Tooth intervals the decoder keeps to know the tooth pitch in timer ticks (their median).
+PITCH_INTERVALS = 64
 
 #: Marker kinds written by the decoder.
 FAULT_KINDS = ("lost_frames", "duplicate_frames", "out_of_order_frames", "late_frames",
@@ -143,16 +152,20 @@ class ToothStreamDecoder:
         self._raw_ext: list[bool] = []
         self._raw_data = bytearray()
         # sequencing
-        self._expected = None
+        self._expected: int | None = None
         self._buffer: dict[int, bytes] = {}
         self._emitted: list = [None] * 256
         self._lost_teeth_pending = 0
+        self._frames_pending = 0  # tooth frames declared lost since the last one accepted
         # teeth
         self._ticks: list[int] = []
         self._gaps: list[int] = []
         self._first_tooth = 0
         self._next_tooth = 0
         self._fd_counter = None
+        self._last_tick: int | None = None  # the raw timer value of the last tooth accepted
+        self._intervals: collections.deque[int] = collections.deque(maxlen=PITCH_INTERVALS)  # tooth intervals, ticks
+        self._frame_teeth = CLASSIC_TEETH if not layout.fd else 0  # teeth per tooth frame (FD: as the last one)
         self._prev_raw = None
         self._prev_unwrapped = 0
         self._out: list = []
@@ -250,6 +263,14 @@ class ToothStreamDecoder:
         if self._expected is None:
             self._expected = seq
         d = (seq - self._expected) % 256
+        if d >= 128 and self._after_long_loss(data):  # newer by the timer: 128 frames or more lost
+            self._release(final=True)  # what was held goes out first, the holes between declared
+            d = (seq - self._expected) % 256
+            lost = self._hidden_loss(self._frames_since_last(data), d, d)
+            if lost:
+                self._declare_lost(lost, f"{lost} frames before sequence {seq} missing (the sequence number "
+                                         "wrapped; counted from the device timer)")
+            d = 0
         if d >= 128:  # behind the sequence: already put out, or declared lost
             if self._emitted[seq] == data:
                 self._mark("duplicate_frames", 1, f"sequence {seq} again")
@@ -277,14 +298,61 @@ class ToothStreamDecoder:
             if len(buf) <= self.depth and not final:
                 break
             d = min((s - exp) % 256 for s in buf)
-            self._flush_teeth()
-            self._mark("lost_frames", d, f"sequence {exp}..{(exp + d - 1) % 256} missing",
-                       first=exp)
-            for k in range(d):
-                self._emitted[(exp + k) % 256] = None
-            self._expected = (exp + d) % 256
-            if not self.layout.fd:
-                self._lost_teeth_pending += CLASSIC_TEETH * d
+            self._declare_lost(d, f"sequence {exp}..{(exp + d - 1) % 256} missing")
+
+    def _declare_lost(self, n: int, detail: str) -> None:
+        """``n`` tooth frames from the expected sequence number on are lost: marked, and their teeth counted."""
+        exp = self._expected
+        assert exp is not None  # set by the first tooth frame
+        self._flush_teeth()
+        self._mark("lost_frames", n, detail, first=exp)
+        for k in range(min(n, 256)):
+            self._emitted[(exp + k) % 256] = None
+        self._expected = (exp + n) % 256
+        self._frames_pending += n
+        if not self.layout.fd:
+            self._lost_teeth_pending += CLASSIC_TEETH * n
+
+    # ---- a loss the sequence number cannot show -------------------------------------
+    def _first_tick(self, data: bytes) -> int | None:
+        """The timer value of a tooth frame's first tooth (None: malformed)."""
+        try:
+            if self.layout.fd:
+                return int(unpack_fd(data)[2][0])
+            return int(unpack_classic(data)[1][0])
+        except (FrameError, IndexError):
+            return None
+
+    def _frames_since_last(self, data: bytes, *, newer: bool = True) -> float | None:
+        """Tooth frames the device timer says lie between the last tooth accepted and this frame's first
+        (0: none), from the median tooth interval and the wheel's share of present teeth; None while the
+        pitch is not known, for a malformed frame, and (``newer``) for a frame whose first tooth is not
+        within half the timer's period after the last one (an older frame). The timer's period (2**bits
+        ticks) bounds what it can tell: a longer loss is counted modulo it."""
+        first = self._first_tick(data)
+        if first is None or self._last_tick is None or len(self._intervals) < 8 or not self._frame_teeth:
+            return None
+        elapsed = (first - self._last_tick) % (1 << self.bits)
+        if elapsed == 0 or (newer and elapsed >= 1 << (self.bits - 1)):  # the same tooth, or before it
+            return None
+        pitch = float(np.median(np.asarray(self._intervals)))
+        present = 1.0 - (self.missing or 0) / self.teeth if self.teeth else 1.0
+        return max(elapsed / pitch * present - 1.0, 0.0) / self._frame_teeth
+
+    def _after_long_loss(self, data: bytes) -> bool:
+        """Whether a frame whose sequence number lies behind is in fact newer than the last tooth (by
+        the timer), by at least half of :data:`HIDDEN_LOSS_FRAMES` frames: a late or repeated frame is older."""
+        since = self._frames_since_last(data)
+        return since is not None and since >= HIDDEN_LOSS_FRAMES / 2
+
+    @staticmethod
+    def _hidden_loss(since: float | None, declared: int, shown: int) -> int:
+        """The frames lost before a frame: ``shown`` (its sequence number's distance, 0 .. 255) plus the
+        whole turns of 256 that bring the count nearest to what the timer says (``since``), when it says
+        at least :data:`HIDDEN_LOSS_FRAMES` more than the ``declared`` ones."""
+        if since is None or since - declared < HIDDEN_LOSS_FRAMES:
+            return shown
+        return shown + 256 * max(round((since - shown) / 256), 1 if shown == declared else 0)
 
     def _accept(self, data):
         try:
@@ -297,12 +365,28 @@ class ToothStreamDecoder:
         except FrameError as exc:
             self._mark("bad_frame", 1, str(exc))
             return
+        since = self._frames_since_last(data, newer=False)  # in sequence: after the last tooth
+        declared, self._frames_pending = self._frames_pending, 0
+        extra = self._hidden_loss(since, declared, declared) - declared  # whole turns the sequence hid
+        if extra:
+            self._flush_teeth()
+            self._mark("lost_frames", extra, f"{extra} more frames before sequence {data[0]} missing than the "
+                       "sequence number shows (it wrapped; counted from the device timer)")
+            if not self.layout.fd:
+                self._lost_teeth_pending += CLASSIC_TEETH * extra
         lost = self._lost_teeth_pending
         self._lost_teeth_pending = 0
         if counter is not None:
             if self._fd_counter is not None:
                 lost = (counter - self._fd_counter) % 65536
             self._fd_counter = (counter + len(ticks)) % 65536
+            self._frame_teeth = max(self._frame_teeth, len(ticks))
+        mod = 1 << self.bits
+        if self._last_tick is not None and not lost and ticks:
+            self._intervals.append((int(ticks[0]) - self._last_tick) % mod)
+        self._intervals.extend((int(b) - int(a)) % mod for a, b in zip(ticks, ticks[1:]))
+        if ticks:
+            self._last_tick = int(ticks[-1])
         if lost:
             self._flush_teeth()
             self._next_tooth += lost
