@@ -358,6 +358,11 @@ def run_record(args: argparse.Namespace) -> int:
             viewer.close() if kept else viewer.abort()
         if kept:
             print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
+        from ..acquire.sources import SourceError
+
+        if isinstance(exc, SourceError) and not args.source.startswith("sim") and not str(exc).startswith("-"):
+            # a live source's error names the source, not a file the command read (its --engine)
+            raise type(exc)(f"--source {args.source}: {exc}") from None
         raise
     if stopped is not None:  # the recorder kept the finished file under its incomplete name (or a numbered one)
         out = summary.kept_path or incomplete_path(out)

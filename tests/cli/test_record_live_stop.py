@@ -117,14 +117,16 @@ def test_a_results_bus_that_fails_leaves_no_partial_rrd(tmp_path, capsys):
 def test_a_live_can_recording_that_received_nothing_leaves_no_partial_rrd(tmp_path, capsys):
     """A silent bus, the recording stopped as by SIGINT: NothingReceived, and neither a recording nor the
     viewer's file is left."""
-    def stop_soon() -> None:
-        time.sleep(1.5)
-        request_stop("SIGINT")
-
-    t = threading.Thread(target=stop_soon, daemon=True)
-    t.start()
+    engine = tmp_path / "bed" / "engine.toml"
+    engine.parent.mkdir()
+    assert main(["engine-config", "-o", str(engine)]) == 0
+    t = _stop_when_writing(tmp_path, "run.mcap", -1)  # the recorder's file is open: the source listens
     rc = main(["record", "--source", "can", "--interface", "virtual", "--channel", "live-stop-silent",
-               "--process", "--viewer", "save", str(tmp_path / "view.rrd"), "-o", str(tmp_path / "run.mcap"), "-q"])
+               "--engine", str(engine), "--process", "--viewer", "save", str(tmp_path / "view.rrd"),
+               "-o", str(tmp_path / "run.mcap"), "-q"])
     t.join()
-    assert rc == 2 and "received nothing" in capsys.readouterr().err
-    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    # the error names the source, not the engine file the command read
+    assert rc == 2 and err.startswith("error: --source can: received nothing in "), err
+    assert "from can virtual:live-stop-silent: no file kept" in err and str(engine) not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bed"]
