@@ -89,6 +89,17 @@ def check_results_can(args: argparse.Namespace, *, live: bool = True) -> None:
     layout_from_args(args)  # identifiers beyond the range: refused before the recording starts
 
 
+def refuse_without_pressure(args: argparse.Namespace, has_pressure: bool, what: str) -> None:
+    """Refuse ``--results-can`` for a recording (``what``) without cylinder pressure: its processing
+    derives no per-cycle figures, so the bus would carry the status frames alone."""
+    bus = getattr(args, "results_can", None)
+    if bus is None or has_pressure:
+        return
+    raise ValueError(f"--results-can {bus.interface}:{bus.channel}: {what} holds no cylinder pressure, so the "
+                     "processing derives no per-cycle figures to send (the bus would carry the status frames "
+                     "alone); leave --results-can out, or record the pressure beside the crank")
+
+
 def open_results_sink(args: argparse.Namespace, config: PipelineConfig) -> ResultsCanSink | None:
     """The sink of ``--results-can`` (None without it): the layout checked and the bus opened
     before the recording starts, every failure a one-line error naming the option."""
@@ -204,11 +215,12 @@ def add_results_log(sub: argparse._SubParsersAction) -> None:
 
 
 def run_results_log(args: argparse.Namespace) -> int:
-    from ..process.can_results import LOG_WRITERS, write_results_log
+    from ..process.can_results import LOG_WRITERS, ResultsEncoder, write_results_log
     from ..recording.blocks import CycleMetrics
     from ..recording.info import RecordingInfo, missing_data
     from ..recording.output import OutputKind, atomic_output
     from ..recording.reader import open_recording
+    from ..wording import fit
     from .options import refuses_existing
 
     out = output_or_default(args, args.file, OutputKind.CAN_LOG, RESULTS_TAG)
@@ -225,9 +237,13 @@ def run_results_log(args: argparse.Namespace) -> int:
     cylinders = RecordingInfo.from_recording(rec).engine.geometry.n_cylinders
     blocks = [b for _, _, b in rec.iter_messages([topic, "/events"])]  # the skipped cycles' markers too
     indicated = sorted({b.cylinder for b in blocks if isinstance(b, CycleMetrics)})
+    encoder = ResultsEncoder(layout, cylinders, indicated)
     with atomic_output(out, inputs=(args.file,), overwrite=args.overwrite, what=OutputKind.CAN_LOG) as tmp:
-        n = write_results_log(blocks, tmp, layout, cylinders, indicated=indicated, suffix=out.suffix)
+        n = write_results_log(blocks, tmp, layout, cylinders, indicated=indicated, suffix=out.suffix, encoder=encoder)
     print(f"wrote {out}: {n} frames")
+    beyond = encoder.beyond_range_line()
+    if beyond is not None:
+        print(fit(f"  warning: {beyond}"))
     return 0
 
 

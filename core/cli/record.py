@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from ..process.can_results import ResultsCanSink
     from ..process.pipeline import LivePipeline
     from ..recording.recorder import Recorder
+    from ..viz.stream import Viewer
 
 DEFAULT_DIR = Path("recordings")
 
@@ -241,8 +242,9 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
     from ..recording.output import incomplete_path
-    from .can_results import open_results_sink
+    from .can_results import open_results_sink, refuse_without_pressure
 
+    refuse_without_pressure(args, info.has_adc and config.with_pressure, f"--source {args.source}")
     results = open_results_sink(args, config)  # the bus opened (or refused) before any file is made
 
     path = processed_path(out)
@@ -306,17 +308,24 @@ def run_record(args: argparse.Namespace) -> int:
 
     starting(f"recording {out}" + (" (simulated test bed)" if args.source.startswith("sim") else ""))
     source = _make_source(args)
-    extra = {} if args.source == "sim" else _engine_metadata(args, source)
     kind = source.recording_kind() if hasattr(source, "recording_kind") else None
-    viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
-                             teeth=kind is not None and kind.chain == "teeth")
-    listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
+    viewer: Viewer | None = None
     live: LivePipeline | None = None
     derived: Recorder | None = None
     results: ResultsCanSink | None = None
-    if getattr(args, "process", False):
-        live, derived, results = _live_processing(args, source, out, listeners, extra)
-        listeners = [live]
+    try:  # refused before recording (the engine, the --encoder, the results bus): nothing left behind
+        extra = {} if args.source == "sim" else _engine_metadata(args, source)
+        viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
+                                 teeth=kind is not None and kind.chain == "teeth")
+        listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
+        if getattr(args, "process", False):
+            live, derived, results = _live_processing(args, source, out, listeners, extra)
+            listeners = [live]
+    except BaseException:
+        if viewer is not None:  # a --viewer save leaves no partial .rrd
+            viewer.abort()
+        source.close()  # a live source's bus, opened when it was made
+        raise
     try:
         with source:
             summary, stopped = record_interruptible(
@@ -324,25 +333,38 @@ def run_record(args: argparse.Namespace) -> int:
                 inputs=_record_inputs(args), keep_partial_as=incomplete_path(out), extra_metadata=extra)
         if live is not None:
             assert derived is not None  # made together by _live_processing
+            # every stage flushed, a stop by a signal included: the derived file then holds what
+            # `crankpress process` of the raw file kept gives (the cycles and misfire ratings the
+            # stages still held), and --results-can sends them
+            live.finish()
+            raw = out if stopped is None else (summary.kept_path or incomplete_path(out))
+            duration = read_info(raw).duration_s  # the raw recording's, stored in the processed file
+            if duration is not None:
+                derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
             if stopped is None:
-                live.finish()
-                duration = read_info(out).duration_s  # the raw recording's, stored in the processed file
-                if duration is not None:
-                    derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
                 derived.close()
             else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
                 from ..acquire.capture import mark_interrupted
 
                 mark_interrupted(derived, summary, {**source.recording_metadata(), **extra})
                 derived.abort()
-    except BaseException:
+    except BaseException as exc:
+        from ..acquire.capture import NothingReceived
+
         if results is not None:
             results.close()
-        if derived is not None:
-            derived.abort()
+        if derived is not None:  # kept beside a kept recording; a live source that sent nothing leaves neither
+            derived.abort(keep=False if isinstance(exc, NothingReceived) else None)
         kept = [p for p in (incomplete_path(out), derived and derived.kept_path) if p and Path(p).exists()]
+        if viewer is not None:  # a --viewer save is kept beside a kept recording, else removed
+            viewer.close() if kept else viewer.abort()
         if kept:
             print("interrupted: kept " + ", ".join(map(str, kept)) + " (incomplete)", file=sys.stderr)
+        from ..acquire.sources import SourceError
+
+        if isinstance(exc, SourceError) and not args.source.startswith("sim") and not str(exc).startswith("-"):
+            # a live source's error names the source, not a file the command read (its --engine)
+            raise type(exc)(f"--source {args.source}: {exc}") from None
         raise
     if stopped is not None:  # the recorder kept the finished file under its incomplete name (or a numbered one)
         out = summary.kept_path or incomplete_path(out)
