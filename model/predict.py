@@ -14,7 +14,13 @@ from ..conventions import CYCLE_DEG
 from ..plausibility import PRESSURE_LIMIT_BAR
 from ..process.metrics import COMBUSTION_FIELDS, FIGURES, combustion_classes, nanmean
 from ..recording import blocks as B
-from ..recording.info import EVENTS_TOPIC, OUTSIDE_VALIDITY_KIND, PREDICTED_CYCLES_TOPIC, PREDICTED_MERGED_TOPIC
+from ..recording.info import (
+    EVENTS_TOPIC,
+    IMPLAUSIBLE_KIND,
+    OUTSIDE_VALIDITY_KIND,
+    PREDICTED_CYCLES_TOPIC,
+    PREDICTED_MERGED_TOPIC,
+)
 from ..recording.recorder import Recorder
 from .estimator import label_of
 from .evaluate import cycle_errors, cycle_figures, split_cylinders
@@ -28,9 +34,8 @@ if TYPE_CHECKING:
 #: Topic and kind of the Marker of a cycle outside the model's validity range (defined with the
 #: recording's other names in crankpress.recording.info, where the exported table reads them).
 OUTSIDE_KIND = OUTSIDE_VALIDITY_KIND
-#: Kind of the Marker of a cycle whose reconstruction is not a possible pressure (its trace
-#: and figures are written as NaN).
-IMPLAUSIBLE_KIND = "implausible_reconstruction"
+#: :data:`IMPLAUSIBLE_KIND` (crankpress.recording.info, where the exported table reads it): the kind of the
+#: Marker of a cycle whose reconstruction is not a possible pressure (its trace and figures are written as NaN).
 #: The pressures a reconstruction can have, bar. No cylinder-pressure sensor measures above
 #: :data:`~crankpress.plausibility.PRESSURE_LIMIT_BAR` (500 bar, the largest ranges; heavy
 #: diesels peak at 250-300 bar), the limit imports check recorded pressure against. The merged trace is
@@ -61,6 +66,28 @@ def implausible_cycles(pred_bar: np.ndarray) -> tuple[np.ndarray, list[str]]:
     return bad, details
 
 
+def input_flags(processed_path: str | Path, cs: CycleSet) -> np.ndarray:
+    """The :class:`~crankpress.recording.blocks.CycleFlag` bits a reconstruction of each cylinder cycle of
+    ``cs`` (rows: cycles, columns: :attr:`~crankpress.process.dataset.CycleSet.cylinders`) carries from its
+    input, the processed recording ``processed_path``: the measured cycle's ``flags`` (``/derived/cycles``)
+    and ``MISFIRE`` where the crank kinematics rated that firing a misfire (``/derived/misfire``; a file
+    processed without kinematics, or before the misfire stage, has none). Shape (n, n_cylinders), int64."""
+    from ..recording.reader import open_recording
+
+    out = np.zeros((len(cs), len(cs.cylinders)), dtype=np.int64)
+    row = {int(k): i for i, k in enumerate(cs.cycles)}
+    col = {int(c): j for j, c in enumerate(cs.cylinders)}
+    for _, _, b in open_recording(processed_path).iter_messages(["/derived/cycles", "/derived/misfire"]):
+        i, j = row.get(int(b.cycle)), col.get(int(b.cylinder))
+        if i is None or j is None:
+            continue
+        if isinstance(b, B.CycleMetrics):
+            out[i, j] |= int(b.flags)
+        elif isinstance(b, B.MisfireCheck) and b.misfire == B.MisfireClass.MISFIRE:
+            out[i, j] |= int(B.CycleFlag.MISFIRE)
+    return out
+
+
 def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, list[B.Marker], list[str]]:
     """Which cycles of ``cs`` lie outside the model's validity range
     (:func:`crankpress.model.multi.outside_range`; a boolean per cycle), a Marker per such cycle,
@@ -81,8 +108,8 @@ def outside_markers(bundle: Bundle, cs: CycleSet) -> tuple[np.ndarray, list[B.Ma
 
 
 def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKey | None = None, *,
-                     pred: np.ndarray | None = None, band: dict[str, np.ndarray] | None = None
-                     ) -> Iterator[tuple[str, B.MergedPressure | B.CycleMetrics]]:
+                     pred: np.ndarray | None = None, band: dict[str, np.ndarray] | None = None,
+                     flags: np.ndarray | None = None) -> Iterator[tuple[str, B.MergedPressure | B.CycleMetrics]]:
     """Blocks of the reconstruction by the estimator ``method`` (None: the bundle's default
     model): MergedPressure per cycle and CycleMetrics per cylinder, whose ``source`` is its label.
 
@@ -95,6 +122,10 @@ def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKey | None =
     and figures NaN. ``pred``: the reconstruction, if computed already. The CycleMetrics carry
     the error bar (:data:`crankpress.model.uncertainty.BAND_FIELDS`): ``band``, or computed by
     :func:`crankpress.model.uncertainty.band_of` (NaN for a model without a calibration).
+
+    ``flags`` (n, n_cylinders): the :class:`~crankpress.recording.blocks.CycleFlag` bits each cylinder
+    cycle carries from its input (:func:`input_flags`; None: none); an implausible cycle adds
+    ``IMPLAUSIBLE_RECONSTRUCTION``. They are the CycleMetrics' ``flags``.
     """
     from .uncertainty import BAND_FIELDS, band_of
 
@@ -126,6 +157,8 @@ def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKey | None =
     comb = {f: fig[..., FIGURES.index(f)] for f in COMBUSTION_FIELDS}
     classes = np.stack([combustion_classes(fig[:, c], [cyl] * len(cs))[0] for c, cyl in enumerate(cs.cylinders)],
                        axis=1)
+    cycle_flags = np.zeros(m.pmax_pred_bar.shape, dtype=np.int64) if flags is None else np.asarray(flags, np.int64)
+    cycle_flags = cycle_flags | np.where(bad[:, None], int(B.CycleFlag.IMPLAUSIBLE_RECONSTRUCTION), 0)
     for i, k in enumerate(cs.cycles):
         t0 = float(times[i])
         theta0 = float(cs.theta_deg[i, 0])
@@ -138,7 +171,7 @@ def predicted_blocks(bundle: Bundle, cs: CycleSet, method: EstimatorKey | None =
                 theta_pmax_deg=float(m.theta_pred_deg[i, c]), imep_net_bar=float(m.imep_pred_bar[i, c]),
                 imep_gross_bar=nan, pmep_bar=nan, mfb10_deg=nan, mfb50_deg=float(m.mfb50_pred_deg[i, c]),
                 mfb90_deg=nan, time_s=t0, source=label_of(method), pmax_band_bar=float(hp[i, c]),
-                theta_pmax_band_deg=float(ht[i, c]), imep_net_band_bar=float(hi[i, c]),
+                theta_pmax_band_deg=float(ht[i, c]), imep_net_band_bar=float(hi[i, c]), flags=int(cycle_flags[i, c]),
                 **_combustion_kwargs(comb, classes, i, c))
 
 
@@ -150,12 +183,16 @@ def _combustion_kwargs(comb: dict[str, np.ndarray], classes: np.ndarray, i: int,
 @dataclass(frozen=True)
 class PredictionSummary:
     """What :func:`write_predictions` wrote: cycles, those outside the model's validity range
-    (speed, load, engine) and those whose reconstruction is no possible pressure."""
+    (speed, load, engine) and those whose reconstruction is no possible pressure; the cylinder
+    cycles the crank kinematics rated a misfire, and those whose measured figures carry a
+    :class:`~crankpress.recording.blocks.CycleFlag` (:func:`input_flags`)."""
 
     cycles: int
     outside_validity: int
     implausible: int
     wide_band: int = 0  # cycles whose 2-sigma band of Pmax is wider than the limit (uncertainty.wide_cycles)
+    misfires: int = 0  # cylinder cycles flagged MISFIRE (the crank kinematics' misfire check)
+    flagged_inputs: int = 0  # cylinder cycles whose measured figures carry a CycleFlag of the processing
 
 
 def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
@@ -176,6 +213,12 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     pressure (:func:`implausible_cycles`) is written NaN (trace and figures) with a Marker of
     kind :data:`IMPLAUSIBLE_KIND`, counted as ``implausible_cycles``; when that is every
     cycle nothing is written (:class:`ImplausibleReconstruction`).
+
+    Each reconstructed cylinder cycle's ``flags`` carry its input's (:func:`input_flags`: the measured
+    cycle's CycleFlag bits, ``MISFIRE`` where the crank kinematics rated the firing a misfire) and
+    ``IMPLAUSIBLE_RECONSTRUCTION``; the ``prediction`` metadata counts the cylinder cycles flagged
+    ``MISFIRE`` (``misfire_cylinder_cycles``) and those with a flag of the processing
+    (``flagged_input_cylinder_cycles``).
 
     Each cylinder cycle carries its error bar (:func:`predicted_blocks`); the ``prediction``
     metadata's ``band`` says where it comes from (:func:`band_metadata`). Cycles whose 2-sigma
@@ -222,6 +265,11 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     meta["prediction"]["outside_validity_cycles"] = len(markers)
     meta["prediction"]["outside_validity"] = reasons
     meta["prediction"]["implausible_cycles"] = int(bad.sum())
+    flags = input_flags(processed_path, cs)
+    n_misfires = int((flags & int(B.CycleFlag.MISFIRE) != 0).sum())
+    n_flagged = int((flags & ~int(B.CycleFlag.MISFIRE) != 0).sum())
+    meta["prediction"]["misfire_cylinder_cycles"] = n_misfires
+    meta["prediction"]["flagged_input_cylinder_cycles"] = n_flagged
     by_cycle: dict[int, list[B.Marker]] = {}
     for mk in markers:
         by_cycle.setdefault(int(mk.extra["cycle"]), []).append(mk)
@@ -242,12 +290,12 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
         warn(f"{int(outside.sum())} of {plural(len(cs), 'cycle')} outside the model's validity range are written "
              "without an error bar: it is calibrated on the trained points and between them, not beyond")
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
-        for topic, block in predicted_blocks(bundle, cs, key, pred=pred, band=band):
+        for topic, block in predicted_blocks(bundle, cs, key, pred=pred, band=band, flags=flags):
             if topic == PREDICTED_MERGED_TOPIC:
                 for mk in by_cycle.get(block.cycle, ()):
                     rec.write(mk, EVENTS_TOPIC)
             rec.write(block, topic)
-    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()))
+    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged)
 
 
 def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None,

@@ -9,7 +9,8 @@ block appears without a change here): integers (``cycle``, ``cylinder``, the ``f
 :class:`~crankpress.recording.blocks.CombustionClass`) as int64, figures as float64, ``source``
 as a string. With a ``crankpress predict`` output its figures join on (cycle, cylinder) as
 ``reconstructed_<field>`` (an outer join: a row of either side is kept), and its ``outside_validity``
-markers are the boolean column :data:`OUTSIDE_COLUMN`. The schema carries :data:`TABLE_VERSION` and each column's unit.
+and ``implausible_reconstruction`` markers are the boolean columns :data:`OUTSIDE_COLUMN` and
+:data:`IMPLAUSIBLE_COLUMN`. The schema carries :data:`TABLE_VERSION` and each column's unit.
 
 A campaign is a Parquet dataset partitioned by recording (hive layout),
 ``ROOT/cycles/recording=<key>/part-0.parquet`` (:func:`write_partition`), with the failures
@@ -36,16 +37,17 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 from ..recording.blocks import CombustionClass, CycleFlag, CycleMetrics
 from ..recording.info import (
     EVENTS_TOPIC,
+    IMPLAUSIBLE_KIND,
     OUTSIDE_VALIDITY_KIND,
     PREDICTED_CYCLES_TOPIC,
     missing_data,
 )
 
 __all__ = ["TABLE_VERSION", "VERSION_KEY", "CYCLES_TOPIC", "PREDICTED_CYCLES_TOPIC", "RECONSTRUCTED_PREFIX",
-           "OUTSIDE_COLUMN", "KEY_FIELDS", "cycle_table", "table_schema", "write_partition", "write_failures",
-           "recording_key", "partition_path", "read_campaign", "FAILURES_NAME", "trace_table", "TRACE_COLUMNS",
-           "TABLE_FORMATS", "write_table", "missing_data", "operating_point", "trace_schema", "trace_batches",
-           "TRACE_BATCH_CYCLES"]
+           "OUTSIDE_COLUMN", "IMPLAUSIBLE_COLUMN", "KEY_FIELDS", "cycle_table", "table_schema", "write_partition",
+           "write_failures", "recording_key", "partition_path", "read_campaign", "FAILURES_NAME", "trace_table",
+           "TRACE_COLUMNS", "TABLE_FORMATS", "write_table", "missing_data", "operating_point", "trace_schema",
+           "trace_batches", "TRACE_BATCH_CYCLES"]
 
 #: Version of the table's layout (schema metadata :data:`VERSION_KEY`): raised when a column changes
 #: meaning or type; a column added at the end (a new CycleMetrics field) keeps it.
@@ -60,6 +62,11 @@ RECONSTRUCTED_PREFIX = "reconstructed_"
 #: The column of a prediction's ``outside_validity`` markers (bool: the model reconstructed that
 #: cycle outside its validity range; null where it reconstructed no row), after the reconstructed ones.
 OUTSIDE_COLUMN = "outside_validity"
+#: The column of a prediction's ``implausible_reconstruction`` markers (bool: the reconstruction of that
+#: cycle is no possible pressure, its ``reconstructed_*`` figures NaN; null where it reconstructed no row),
+#: after :data:`OUTSIDE_COLUMN`. Read from the markers, so a prediction written before its
+#: ``reconstructed_flags`` carried ``IMPLAUSIBLE_RECONSTRUCTION`` says it too.
+IMPLAUSIBLE_COLUMN = "implausible_reconstruction"
 #: The columns a prediction joins on.
 KEY_FIELDS = ("cycle", "cylinder")
 #: The enumerations of integer fields (their values in the field metadata ``description``).
@@ -136,26 +143,31 @@ def table_schema(*, predicted: bool = False) -> pa.Schema:
         cols.append(_field(OUTSIDE_COLUMN, pa.bool_(), description=(
             f"the prediction's {OUTSIDE_VALIDITY_KIND} marker: the cycle lies outside the model's validity range "
             "(its band is NaN); null where the model reconstructed no row")))
+        cols.append(_field(IMPLAUSIBLE_COLUMN, pa.bool_(), description=(
+            f"the prediction's {IMPLAUSIBLE_KIND} marker: the reconstruction of the cycle is no possible pressure "
+            "(its reconstructed figures are NaN); null where the model reconstructed no row")))
     return pa.schema(cols, metadata={VERSION_KEY: str(TABLE_VERSION).encode()})
 
 
-def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict, set[str], set[int]]:
+def _read_metrics(path: str | Path, topic: str) -> tuple[list[CycleMetrics], dict, set[str], dict[str, set[int]]]:
     """The CycleMetrics of ``topic`` in (cycle, cylinder) order, the metadata and the topics of ``path``,
-    and the cycles its ``outside_validity`` markers name (a prediction's; :data:`OUTSIDE_COLUMN`)."""
+    and the cycles its ``outside_validity`` and ``implausible_reconstruction`` markers name (a prediction's;
+    :data:`OUTSIDE_COLUMN`, :data:`IMPLAUSIBLE_COLUMN`), by marker kind."""
     from ..recording.blocks import Marker
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
-    rows, outside = [], set()
+    rows: list[CycleMetrics] = []
+    marked: dict[str, set[int]] = {OUTSIDE_VALIDITY_KIND: set(), IMPLAUSIBLE_KIND: set()}
     for _, _, b in rec.iter_messages([topic, EVENTS_TOPIC]):
         if isinstance(b, CycleMetrics):
             rows.append(b)
-        elif isinstance(b, Marker) and b.kind == OUTSIDE_VALIDITY_KIND and b.topic == topic:
+        elif isinstance(b, Marker) and b.kind in marked and b.topic == topic:
             cycle = str(b.extra.get("cycle", ""))
-            if cycle.isdigit():
-                outside.add(int(cycle))
+            if cycle.lstrip("-").isdigit():
+                marked[b.kind].add(int(cycle))
     rows.sort(key=lambda b: (b.cycle, b.cylinder))
-    return rows, rec.metadata, {t.topic for t in rec.topics()}, outside
+    return rows, rec.metadata, {t.topic for t in rec.topics()}, marked
 
 
 def _number(value: object) -> float:
@@ -193,7 +205,8 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         A ``crankpress predict`` output of ``derived``: its CycleMetrics join on (cycle, cylinder) as
         ``reconstructed_<field>``, an outer join: every cylinder cycle of either side is a row, the
         side that has none NaN (null for integers and strings) there; and :data:`OUTSIDE_COLUMN`
-        from its ``outside_validity`` markers.
+        and :data:`IMPLAUSIBLE_COLUMN` from its ``outside_validity`` and ``implausible_reconstruction``
+        markers.
 
     Raises
     ------
@@ -213,9 +226,9 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     schema = table_schema(predicted=predicted is not None)
     measured = {(b.cycle, b.cylinder): b for b in rows}
     reconstructed: dict[tuple[int, int], CycleMetrics] = {}
-    outside: set[int] = set()
+    marked: dict[str, set[int]] = {}
     if predicted is not None:
-        pred_rows, _, _, outside = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
+        pred_rows, _, _, marked = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
         if not pred_rows:
             raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
                              "give a `crankpress predict` output (.mcap)")
@@ -240,7 +253,8 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
         for name in names:
             if name not in KEY_FIELDS:
                 columns[RECONSTRUCTED_PREFIX + name] = side(reconstructed, name, RECONSTRUCTED_PREFIX + name)
-        columns[OUTSIDE_COLUMN] = [k[0] in outside if k in reconstructed else None for k in keys]
+        for column, kind in ((OUTSIDE_COLUMN, OUTSIDE_VALIDITY_KIND), (IMPLAUSIBLE_COLUMN, IMPLAUSIBLE_KIND)):
+            columns[column] = [k[0] in marked[kind] if k in reconstructed else None for k in keys]
     return pa.Table.from_pydict(columns, schema=schema)
 
 

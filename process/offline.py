@@ -804,7 +804,12 @@ def flag_meanings() -> dict:
                                  "statistics; lower the amplifier's gain or widen the ADC range",
             CycleFlag.PEGGING_DRIFT: "the pegging offset departs from its neighbours' (a step of the sensor's "
                                      "offset or a thermal shock; CycleMetrics.peg_offset_bar per cycle): excluded "
-                                     "from the statistics"}
+                                     "from the statistics",
+            CycleFlag.MISFIRE: "the crank kinematics rated the firing a misfire (/derived/misfire): a reconstructed "
+                               "Pmax of a firing that did not burn is no combustion figure; excluded from the "
+                               "statistics",
+            CycleFlag.IMPLAUSIBLE_RECONSTRUCTION: "the reconstruction is no possible pressure (written as NaN): the "
+                                                  "model does not fit that cycle"}
 
 
 def figure_warnings(s: ProcessSummary) -> list[str]:

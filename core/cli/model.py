@@ -778,6 +778,9 @@ def run_predict(args: argparse.Namespace) -> int:
                                                  (done.implausible, "implausible, written as NaN"),
                                                  (done.wide_band, f"with a 2-sigma band of Pmax wider than "
                                                                   f"{args.max_band_pct:g} %")) if k]
+        flagged += [f"{plural(k, 'cylinder-cycle')} {what}" for k, what in (
+            (done.misfires, "rated a misfire by the crank kinematics (flagged MISFIRE)"),
+            (done.flagged_inputs, "whose measured figures are flagged (their CycleFlag carried)")) if k]
         shown.update(1)
         shown.write(f"wrote {out}", file=sys.stdout)
         shown.write(fit(f"  reconstructed pressure of {plural(done.cycles, 'cycle')}"

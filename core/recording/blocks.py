@@ -286,6 +286,12 @@ class CycleFlag(enum.IntFlag):
     neighbours' by more than ``CyclesConfig.peg_drift_bar`` (a step of the sensor's offset, a
     thermal shock that reaches the knot): its absolute pressure, Pmax and heat release may be
     off by that much (``CycleMetrics.peg_departure_bar``).
+
+    Set by ``crankpress predict`` on a reconstruction (``/model/cycles``), beside the measured
+    cycle's flags it carries: ``MISFIRE``: the crank kinematics rated the firing a misfire
+    (``/derived/misfire``, :mod:`crankpress.process.misfire`): a virtual sensor's Pmax of a firing
+    that did not burn is no combustion figure. ``IMPLAUSIBLE_RECONSTRUCTION``: the reconstruction is
+    no possible pressure (:func:`crankpress.model.predict.implausible_cycles`; trace and figures NaN).
     """
 
     PMAX_AT_PEGGING = 1
@@ -293,6 +299,8 @@ class CycleFlag(enum.IntFlag):
     TDC_UNKNOWN = 4
     SATURATED = 8
     PEGGING_DRIFT = 16
+    MISFIRE = 32
+    IMPLAUSIBLE_RECONSTRUCTION = 64
 
 
 class CombustionClass(enum.IntEnum):

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read_info", "analog_channel_names",
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
            "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_MERGED_TOPIC", "PREDICTED_CYCLES_TOPIC",
-           "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND",
+           "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND", "IMPLAUSIBLE_KIND",
            "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
@@ -59,6 +59,9 @@ EVENTS_TOPIC = "/events"
 #: ``extra["cycle"]`` the engine cycle) of a cycle outside the model's validity range (docs/model.md,
 #: "Where a model is valid").
 OUTSIDE_VALIDITY_KIND = "outside_validity"
+#: The kind of a prediction's Marker (as :data:`OUTSIDE_VALIDITY_KIND`'s) of a cycle whose reconstruction
+#: is no possible pressure (written as NaN; docs/model.md).
+IMPLAUSIBLE_KIND = "implausible_reconstruction"
 #: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
 #: holds the duration of the raw recording it was derived from, s.
 SOURCE_DURATION_KEY = "source_duration_s"
