@@ -78,12 +78,14 @@ def input_flags(processed_path: str | Path, cs: CycleSet) -> np.ndarray:
     row = {int(k): i for i, k in enumerate(cs.cycles)}
     col = {int(c): j for j, c in enumerate(cs.cylinders)}
     for _, _, b in open_recording(processed_path).iter_messages(["/derived/cycles", "/derived/misfire"]):
+        if not isinstance(b, (B.CycleMetrics, B.MisfireCheck)):
+            continue
         i, j = row.get(int(b.cycle)), col.get(int(b.cylinder))
         if i is None or j is None:
             continue
         if isinstance(b, B.CycleMetrics):
             out[i, j] |= int(b.flags)
-        elif isinstance(b, B.MisfireCheck) and b.misfire == B.MisfireClass.MISFIRE:
+        elif b.misfire == B.MisfireClass.MISFIRE:
             out[i, j] |= int(B.CycleFlag.MISFIRE)
     return out
 

@@ -482,6 +482,7 @@ class Predicted:
     reconstructed_bar: np.ndarray  # (n, N)
     figures: dict  # key of CYCLE_FIGURES -> (n, n_cyl)
     bands: dict  # key of CYCLE_FIGURES -> 2-sigma half widths (n, n_cyl), NaN without (model.uncertainty)
+    flags: np.ndarray  # (n, n_cyl) the reconstruction's CycleFlag bits (its input's, MISFIRE, ...; 0 without a row)
     cylinders: tuple
     firing_tdc_deg: tuple  # of each indicated cylinder
     window_deg: float
@@ -543,9 +544,11 @@ def read_predicted(rec: Recording, path: Path) -> Predicted:
                              for c in cylinders] for k_ in cycles]) for k in CYCLE_FIGURES}
     bands = {k: np.array([[getattr(rows[(int(k_), c)], f) if (int(k_), c) in rows else np.nan
                            for c in cylinders] for k_ in cycles]) for k, f in band_of_figure.items()}
+    flags = np.array([[rows[(int(k_), c)].flags if (int(k_), c) in rows else 0 for c in cylinders] for k_ in cycles],
+                     dtype=np.int64).reshape(len(cycles), len(cylinders))
     return Predicted(cycles, np.array([pred[int(k)].theta0_deg for k in cycles]), pred[int(cycles[0])].step_deg,
                      np.stack([meas[int(k)].pressure_bar for k in cycles]),
-                     np.stack([pred[int(k)].pressure_bar for k in cycles]), figures, bands, cylinders,
+                     np.stack([pred[int(k)].pressure_bar for k in cycles]), figures, bands, flags, cylinders,
                      tuple(float(tdc_all[c - 1]) for c in cylinders), owner_window_deg(tdc_all), model or "model",
                      info.metadata)
 
@@ -574,7 +577,9 @@ def outside_note(metadata: dict[str, Any], n_cycles: int) -> str:
 
 def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespace) -> Figure:
     """A figure of a predicted recording (``crankpress predict``); its title says how many cycles
-    predict flagged outside the model's validity range (:func:`outside_note`)."""
+    predict flagged outside the model's validity range (:func:`outside_note`). The per-cycle figures
+    draw the cylinder cycles whose reconstruction carries a CycleFlag (a misfire the crank kinematics
+    found, a flag of the measured cycle) as crosses, and the title counts them."""
     import numpy as np
 
     from ..viz import plot as V
@@ -583,10 +588,13 @@ def predicted_plot(what: str, path: Path, rec: Recording, args: argparse.Namespa
     point = ", ".join(t for t in (operating_point(pr.metadata), outside_note(pr.metadata, len(pr.cycles))) if t)
     if what == "cycles":
         cols = cylinder_columns(pr.cylinders, args.cylinder, path)
+        flagged = pr.flags[:, cols] != 0
+        n_flagged = int(flagged.sum())
+        detail = f"{len(pr.cycles)} cycles" + (f", {n_flagged} cylinder-cycles flagged (x)" if n_flagged else "")
         return V.cycles_figure(pr.cycles, {k: v[:, cols] for k, v in pr.figures.items()},
-                               [pr.cylinders[c] for c in cols], title=_title(path, point, f"{len(pr.cycles)} cycles"),
+                               [pr.cylinders[c] for c in cols], title=_title(path, point, detail),
                                source=f"reconstructed, {pr.model}", bands={k: v[:, cols] for k, v in pr.bands.items()},
-                               band_label=band_label(pr.metadata))
+                               band_label=band_label(pr.metadata), flagged=flagged)
     shown = shown_cycles(pr.cycles, args.cycle, 1 if what == "reconstruction" else args.count, path)
     n = pr.measured_bar.shape[1]
     theta = (pr.theta0_deg[shown.rows, None] - 720.0 * float(shown.cycles[0])
