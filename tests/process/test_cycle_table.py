@@ -218,13 +218,19 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
                          {"cycle": str(chosen[1].cycle)}), "/events")  # another kind: not outside
         rec.write(Marker(t_out, "outside_validity", "", "/other", {"cycle": str(chosen[2].cycle)}), "/events")
     t = cycle_table(derived, recording="e4", predicted=pred)
-    assert t.column_names[-1] == "outside_validity" and t.schema.field("outside_validity").type == pa.bool_()
+    assert t.column_names[-2:] == ["outside_validity", "implausible_reconstruction"]
+    assert t.schema.field("outside_validity").type == pa.bool_() == t.schema.field("implausible_reconstruction").type
     flagged = dict(zip(zip(t.column("cycle").to_pylist(), t.column("cylinder").to_pylist()),
                        t.column("outside_validity").to_pylist(), strict=True))
     reconstructed = {(b.cycle, b.cylinder) for b in chosen} | {(extra.cycle, extra.cylinder)}
     for key, value in flagged.items():  # True on every reconstructed cylinder of that cycle, null without one
         assert value is (None if key not in reconstructed else key[0] == chosen[0].cycle), key
     assert sum(v is True for v in flagged.values()) == sum(b.cycle == chosen[0].cycle for b in chosen) >= 1
+    implausible = dict(zip(zip(t.column("cycle").to_pylist(), t.column("cylinder").to_pylist()),
+                           t.column("implausible_reconstruction").to_pylist(), strict=True))
+    for key, value in implausible.items():  # the implausible_reconstruction marker's cycle, as the other's
+        assert value is (None if key not in reconstructed else key[0] == chosen[1].cycle), key
+    assert sum(v is True for v in implausible.values()) == sum(b.cycle == chosen[1].cycle for b in chosen) >= 1
     assert cycle_table(derived, recording="e4").column_names[-1] == fields(CycleMetrics)[-1].name  # no prediction
     assert t.num_rows == len(blocks) + 1  # the outer join: every row of either side
     last = t.slice(t.num_rows - 1).to_pylist()[0]
@@ -234,7 +240,7 @@ def test_a_prediction_joins_on_cycle_and_cylinder(runs, tmp_path):
     assert (last["recording"], last["speed_rpm"], last["load_nm"]) == ("e4", 2600.0, 25.0)
     assert t.column("source").null_count == 1 and t.column("pmax_bar").is_null().to_pylist().count(True) == 0
     t = t.slice(0, len(blocks))  # the measured rows, in (cycle, cylinder) order as before
-    assert t.column_names[-2] == "reconstructed_" + fields(CycleMetrics)[-1].name
+    assert t.column_names[-3] == "reconstructed_" + fields(CycleMetrics)[-1].name
     assert t.schema.field("reconstructed_pmax_bar").metadata[b"unit"] == b"bar"
     df = t.to_pandas().set_index(["cycle", "cylinder"])
     want = {(b.cycle, b.cylinder): b for b in chosen}
