@@ -97,7 +97,9 @@ class MisfireConfig:
 
     @property
     def taps(self) -> int:
-        return self.predictor_cycles * self.n_cylinders * self.sub_windows
+        """Past samples the predictor uses: :attr:`predictor_cycles` engine cycles of samples
+        (:func:`sample_counts`)."""
+        return self.predictor_cycles * int(sum(sample_counts(self)))
 
     def __post_init__(self) -> None:
         if not self.firing_tdc_deg:
@@ -111,7 +113,7 @@ class MisfireConfig:
     @property
     def min_warmup_firings(self) -> int:
         """Firings the batch fit needs at least: its history, then twice the taps' samples."""
-        return -(-(3 * self.taps + 2) // self.sub_windows)
+        return -(-((3 * self.taps + 2) * self.n_cylinders) // int(sum(sample_counts(self))))
 
 
 def _empty() -> np.ndarray:
@@ -130,7 +132,7 @@ class MisfireState:
     history: np.ndarray = field(default_factory=_empty)  # the last `taps` deviations of the open segment
     seg_samples: int = 0  # samples of the open segment so far
     since_misfire: int = 1 << 30  # firings of the open segment since the last one rated a misfire
-    reference: np.ndarray | None = None  # (n_cylinders, sub_windows + 1) reference speeds, rad/s, and firings in them
+    reference: np.ndarray | None = None  # (n_cylinders, most samples + 1) reference speeds, rad/s, and firings in them
     gram: np.ndarray | None = None  # least-squares normal equations of the predictor (taps + 1)^2
     moment: np.ndarray | None = None
     mean_square: float = 0.0  # running mean square of the innovations
@@ -158,6 +160,32 @@ def _intervals_deg(cfg: MisfireConfig) -> np.ndarray:
     gaps = np.diff(np.append(tdc, tdc[0] + CYCLE_DEG))
     gaps.setflags(write=False)
     return gaps
+
+
+@functools.lru_cache(maxsize=64)
+def sample_counts(cfg: MisfireConfig) -> np.ndarray:
+    """Speed samples of each firing of :func:`_firings` (in firing order): :attr:`MisfireConfig.sub_windows`
+    when the cylinders fire evenly. When they do not, every sample spans the same crank angle, the
+    largest that divides every firing interval with at least ``sub_windows`` samples in the shortest
+    (a V-twin at 0 / 270 deg: 90 deg, 3 samples for the 270 deg interval and 5 for the 450 deg one; an
+    odd-fire V6 at 90 / 150 deg: 30 deg, 3 and 5), so that the predictor, common to every firing, sees a
+    series sampled evenly in crank angle (with equal halves of unequal intervals, the interval of a
+    sample changed from firing to firing and the predictor's lags meant other angles: a misfire of the
+    long interval's cylinder showed mostly in the next firing). Intervals without such an angle within
+    four times ``sub_windows`` samples in the shortest keep ``sub_windows`` each."""
+    gaps = _intervals_deg(cfg)
+    sw = cfg.sub_windows
+    out = np.full(gaps.shape[0], sw, dtype=np.int64)
+    if np.allclose(gaps, gaps[0], rtol=0.0, atol=1e-9):
+        out.setflags(write=False)
+        return out
+    for j in range(sw, 4 * sw + 1):
+        k = gaps / (float(gaps.min()) / j)
+        if np.all(np.abs(k - np.round(k)) < 1e-6):
+            out = np.round(k).astype(np.int64)
+            break
+    out.setflags(write=False)
+    return out
 
 
 def _firing_angle_deg(cfg: MisfireConfig, j: int) -> tuple[int, int, float]:
@@ -216,10 +244,13 @@ def misfire_step(state: MisfireState, block: B.Kinematics) -> tuple[MisfireState
         cyl = np.asarray(cyl_order)[js % n_cyl]
         own_tdc = np.asarray(cfg.firing_tdc_deg)[cyl - 1]
         cycle = np.floor((ang_deg - own_tdc + 360.0) / CYCLE_DEG).astype(np.int64)
-        edges = (ang_deg[:, None] + cfg.window_offset_deg
-                 + np.arange(cfg.sub_windows + 1) * (gaps[js % n_cyl] / cfg.sub_windows)[:, None])
+        counts = sample_counts(cfg)[js % n_cyl]
+        # each firing's sample edges (a firing of fewer samples than the most repeats its last edge: NaN speeds)
+        step = np.minimum(np.arange(int(counts.max()) + 1)[None, :], counts[:, None])
+        edges = ang_deg[:, None] + cfg.window_offset_deg + step * (gaps[js % n_cyl] / counts)[:, None]
         times = np.interp(edges.ravel(), state.theta_deg, state.t_s).reshape(edges.shape)
-        speeds = np.radians(np.diff(edges, axis=1)) / np.diff(times, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            speeds = np.radians(np.diff(edges, axis=1)) / np.diff(times, axis=1)
         t_tdc = np.interp(ang_deg, state.theta_deg, state.t_s)
         firings = list(zip(cyl.tolist(), cycle.tolist(), ang_deg.tolist()))
         state = _add_firings(state, firings, speeds, t_tdc, out)
@@ -231,6 +262,12 @@ def _add_firings(state: MisfireState, firings: list, speeds: np.ndarray, t_tdc: 
     """Rate the firings (cylinder, cycle, angle) with their sub-window speeds, or hold them for the
     warm-up batch (:func:`_fit_warmup` once there are :attr:`MisfireConfig.warmup_firings`)."""
     cfg = state.config
+    slot = {c: m for m, c in enumerate(_firings(cfg)[0])}
+    counts = sample_counts(cfg)
+    n_samples = np.array([counts[slot[f[0]]] for f in firings], dtype=np.int64)
+    width = speeds.shape[1]
+    # the mean innovation of k samples, scaled as one of sub_windows samples (1 when the cylinders fire evenly)
+    norm = np.sqrt(n_samples / cfg.sub_windows)
     i = 0
     while i < len(firings):
         if state.gram is None:
@@ -240,8 +277,8 @@ def _add_firings(state: MisfireState, firings: list, speeds: np.ndarray, t_tdc: 
             n = len(firings) - i
             mode = 1
         cyl_idx = np.array([f[0] - 1 for f in firings[i:i + n]], dtype=np.int64)
-        ref = state.reference.copy() if state.reference is not None else np.full((cfg.n_cylinders,
-                                                                                  cfg.sub_windows + 1), np.nan)
+        ref = state.reference.copy() if state.reference is not None else np.full(
+            (cfg.n_cylinders, int(counts.max()) + 1), np.nan)
         hist = np.zeros(cfg.taps)
         n_hist = np.array([min(state.history.shape[0], cfg.taps), state.seg_samples, state.since_misfire],
                           dtype=np.int64)
@@ -252,17 +289,18 @@ def _add_firings(state: MisfireState, firings: list, speeds: np.ndarray, t_tdc: 
         after0 = state.after_stats if state.after_stats is not None else np.concatenate(
             (np.zeros(reach), np.full(reach, state.mean_square)))
         ms = np.concatenate(([state.mean_square], after0))
-        dev = np.empty((n, cfg.sub_windows))
+        dev = np.full((n, width), np.nan)
         rough = np.empty(n)
         rating = np.empty(n, dtype=np.int64)
-        _rate_firings(mode, speeds[i:i + n], cyl_idx, ref, hist, n_hist, gram, moment, ms, dev, rough, rating,
+        _rate_firings(mode, speeds[i:i + n], n_samples[i:i + n], norm[i:i + n], cyl_idx, ref, hist, n_hist, gram,
+                      moment, ms, dev, rough, rating,
                       cfg.taps, cfg.threshold, cfg.outlier, 1.0 - 1.0 / cfg.forgetting_samples,
                       cfg.predictor_cycles * cfg.n_cylinders, cfg.reference_firings, cfg.after_misfires)
         history = hist[cfg.taps - n_hist[0]:].copy()
         chunk = firings[i:i + n]
         if mode == 0:
-            held = state.warmup + tuple((state.segment, bool(rating[q] == 1), c, k, a, float(t_tdc[i + q]), dev[q],
-                                         speeds[i + q])
+            held = state.warmup + tuple((state.segment, bool(rating[q] == 1), c, k, a, float(t_tdc[i + q]),
+                                         dev[q, :n_samples[i + q]], speeds[i + q, :n_samples[i + q]])
                                         for q, (c, k, a) in enumerate(chunk))
             state = evolve(state, reference=ref, history=history, seg_samples=int(n_hist[1]), warmup=held)
             if len(held) >= cfg.warmup_firings:
@@ -288,7 +326,7 @@ def _solve_ridged(gram, moment):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rate_firings(mode, speeds, cyl_idx, ref, hist, n_hist, gram, moment, ms, dev, rough, rating,
+def _rate_firings(mode, speeds, n_samples, norm, cyl_idx, ref, hist, n_hist, gram, moment, ms, dev, rough, rating,
                   taps, threshold, outlier, lam, reach, ref_firings, after_misfires):
     """The per-firing arithmetic of the stage, in place on ``ref``, ``hist`` (the last ``taps``
     deviations, newest last, ``n_hist[0]`` of them valid), ``n_hist`` (valid history, samples of
@@ -296,18 +334,22 @@ def _rate_firings(mode, speeds, cyl_idx, ref, hist, n_hist, gram, moment, ms, de
 
     ``mode`` 0 (warm-up): only the deviations into ``dev``, ``rating`` 1 where the history was
     full (else 0), the reference updated with every firing. ``mode`` 1: every firing rated
-    (``rough``, ``rating`` a MisfireClass value), the predictor, RMS and reference updated."""
-    n, sw = speeds.shape
+    (``rough``, ``rating`` a MisfireClass value), the predictor, RMS and reference updated. Firing ``q``
+    has ``n_samples[q]`` samples (the first of its row of ``speeds``); its mean innovation is scaled by
+    ``norm[q]``; the reference's last column counts the firings in it."""
+    n, width = speeds.shape
     p = taps + 1
     row = np.empty(p)
-    e = np.empty(sw)
-    rows = np.empty((sw, p))
+    e = np.empty(width)
+    rows = np.empty((width, p))
+    last = ref.shape[1] - 1
     for q in range(n):
         c = cyl_idx[q]
+        sw = n_samples[q]
         if np.isnan(ref[c, 0]):
             for m in range(sw):
                 ref[c, m] = speeds[q, m]
-            ref[c, sw] = 1.0
+            ref[c, last] = 1.0
         for m in range(sw):
             dev[q, m] = speeds[q, m] - ref[c, m]
         full = n_hist[1] >= taps
@@ -333,7 +375,7 @@ def _rate_firings(mode, speeds, cyl_idx, ref, hist, n_hist, gram, moment, ms, de
             r = 0.0
             for m in range(sw):
                 r -= e[m]
-            raw = r / sw
+            raw = r / sw * norm[q]
             d = n_hist[2]
             if d < reach:  # a firing after a misfire: against the scatter of firings at its distance
                 r = (raw - max(ms[1 + d], 0.0)) / np.sqrt(ms[1 + reach + d])
@@ -362,8 +404,8 @@ def _rate_firings(mode, speeds, cyl_idx, ref, hist, n_hist, gram, moment, ms, de
             n_hist[2] = 0 if misfire else n_hist[2] + 1
         if not misfire:
             for m in range(sw):
-                ref[c, m] += (speeds[q, m] - ref[c, m]) / min(ref[c, sw] + 1.0, ref_firings)
-            ref[c, sw] += 1.0
+                ref[c, m] += (speeds[q, m] - ref[c, m]) / min(ref[c, last] + 1.0, ref_firings)
+            ref[c, last] += 1.0
         for m in range(sw):  # push the deviations
             for k in range(taps - 1):
                 hist[k] = hist[k + 1]
@@ -394,7 +436,9 @@ def _fit_warmup(state: MisfireState, out: list) -> MisfireState:
     cfg = state.config
     held = state.warmup
     n_held = len(held)
-    taps, sw = cfg.taps, cfg.sub_windows
+    taps = cfg.taps
+    sw = np.array([h[6].shape[0] for h in held], dtype=np.int64)  # the samples of each held firing
+    norm = np.sqrt(sw / cfg.sub_windows)  # as in _rate_firings (1 when the cylinders fire evenly)
     seg_id = np.array([h[0] for h in held])
     full = np.repeat(np.array([h[1] for h in held], dtype=bool), sw)
     y_all = np.concatenate([h[6] for h in held]) if held else np.zeros(0)
@@ -430,7 +474,7 @@ def _fit_warmup(state: MisfireState, out: list) -> MisfireState:
             coef = _solve(phi[keep].T @ phi[keep], phi[keep].T @ y[keep])
         e = y - phi @ coef
         counts = np.bincount(who, None, n_held)
-        mean_e = np.where(counts > 0, -np.bincount(who, e, n_held) / np.maximum(counts, 1), np.nan)
+        mean_e = np.where(counts > 0, -np.bincount(who, e, n_held) / np.maximum(counts, 1), np.nan) * norm
         clean = (np.bincount(who, keep, n_held) > 0) & ~after & (counts > 0)
         if npass < 4:  # a robust scale while misfires may still be among the kept firings
             ms = max((1.4826 * float(np.median(np.abs(mean_e[clean])))) ** 2, 1e-30)
