@@ -135,9 +135,8 @@ def test_an_unevenly_firing_v_twin_rates_each_firing_over_its_own_interval():
     cylinder 2's window (270 .. 630) left out its last 90 deg of slowing and cylinder 1's (0 .. 360) held
     the start of cylinder 2's: 35 of 37 misfires found here (33 of 39 with seed 6), and 5 false alarms
     in 100 cycles at 3 % random misfires (`crankpress process`), none on an even twin. Over each firing's
-    own interval to the next firing TDC: 37 of 37. Left: a cylinder-1 firing right after a cylinder-2
-    misfire can still read as one (2 here; the statistics after a misfire are kept by distance, not
-    by the cylinder that misfired, and the two differ when the intervals do)."""
+    own interval to the next firing TDC: 37 of 37 (and 2 false alarms, each the cylinder-1 firing right
+    after a cylinder-2 misfire, until the samples were of equal angle: test below)."""
     from crankpress.acquire.sim.config import SimConfig
 
     cfg = SimConfig().replace(engine={"n_cylinders": 2, "firing_tdc_deg": (0.0, 270.0)},
@@ -157,3 +156,45 @@ def test_an_unevenly_firing_v_twin_rates_each_firing_over_its_own_interval():
     assert len(misfired) >= 25
     assert sum((c.cycle, c.cylinder) in found for c in misfired) / len(misfired) >= 0.97
     assert sum((c.cycle, c.cylinder) in found for c in rated if (c.cycle, c.cylinder) not in truth) <= 2
+
+
+def _uneven(tdc, rpm, load, cycles, seed):
+    """Rated checks, the simulator's misfires and the roughness of each rated firing of an engine firing at
+    ``tdc`` (random and periodic misfires of cylinder 1)."""
+    from crankpress.acquire.sim.config import SimConfig
+
+    n = len(tdc)
+    cfg = SimConfig().replace(engine={"n_cylinders": n, "firing_tdc_deg": tuple(tdc)},
+                              adc={"channels": tuple(f"p_cyl{c + 1}" for c in range(n)) + ("p_man",)},
+                              combustion={"misfire_probability": 0.02, "misfire_every": 7})
+    bed = SimTestBed(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed)
+    raw = list(bed.blocks())
+    truth = {(int(k), int(c)) for k, c in bed.metadata()["test_point"]["misfires"]}
+    adc = next(b for b in raw if isinstance(b, B.AnalogBlock))
+    info = RecordingInfo.from_metadata(bed.metadata(), ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"],
+                                       analog_channels=[c.name for c in adc.channels], path="sim uneven")
+    checks = sorted((b for b in run(raw, PipelineConfig.for_recording(info)) if isinstance(b, B.MisfireCheck)),
+                    key=lambda c: c.firing_tdc_deg)
+    return [c for c in checks if c.misfire != B.MisfireClass.UNRATED], truth
+
+
+@pytest.mark.parametrize("tdc, rpm, load, cycles, seed, neighbours", [
+    ((0.0, 270.0), 1500.0, 15.0, 400, 6, 4),  # a V-twin: 70 of 72 found, 4 false alarms before
+    ((0.0, 315.0), 1500.0, 15.0, 400, 5, 5),  # a 45 deg V-twin: 5 false alarms before
+    ((0.0, 90.0, 240.0, 330.0, 480.0, 570.0), 1500.0, 15.0, 200, 5, 0),  # an odd-fire V6 (90 / 150 deg)
+], ids=["v-twin-90", "v-twin-45", "odd-fire-v6"])
+def test_uneven_firing_a_misfire_is_not_read_in_the_next_firing(tdc, rpm, load, cycles, seed, neighbours):
+    """With two equal halves of unequal intervals (135 and 225 deg on the 0 / 270 V-twin) the predictor, common
+    to every firing, meant another angle by each lag: a misfire of cylinder 2 (the 450 deg interval) read
+    3.4-4.8 and the fired cylinder-1 firing after it 7-10, rated a misfire instead (``neighbours`` such false
+    alarms here before). With samples of one crank angle (90 deg: 3 and 5 of them) every misfire is found and
+    no fired firing is rated one; the roughness separates them by a margin."""
+    rated, truth = _uneven(tdc, rpm, load, cycles, seed)
+    found = {(c.cycle, c.cylinder) for c in rated if c.misfire == B.MisfireClass.MISFIRE}
+    misfired = [c for c in rated if (c.cycle, c.cylinder) in truth]
+    fired = [c for c in rated if (c.cycle, c.cylinder) not in truth]
+    assert len(misfired) >= 30 and len({c.cylinder for c in misfired}) == len(tdc) >= 2  # every cylinder misfires
+    assert {(c.cycle, c.cylinder) for c in misfired} <= found  # every misfire found
+    assert not found - truth  # no false alarm: before, the firing after a misfire of the long interval
+    assert max(c.roughness for c in fired) < 0.9 * rated[0].threshold < 1.1 * rated[0].threshold < \
+        min(c.roughness for c in misfired)
