@@ -3,7 +3,8 @@
 Each firing of cylinder ``c`` at ``theta_f`` (its firing TDC in the convention frame) owns the
 firing interval from ``theta_f`` to the next firing TDC (``720 / n_cylinders`` when the cylinders fire
 evenly; 270 and 450 deg on a V-twin at 0 / 270 deg), cut into :attr:`MisfireConfig.sub_windows`
-equal sub-windows; the mean crank speed over each (the angle over the time the kinematics grid
+equal sub-windows (unevenly firing cylinders: into sub-windows of one crank angle for every firing,
+:func:`sample_counts`); the mean crank speed over each (the angle over the time the kinematics grid
 took for it, the classic segment time) is one sample of a speed series with ``sub_windows``
 samples per firing. Processing, sample by sample:
 
