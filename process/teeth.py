@@ -20,10 +20,14 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
   that fails is flagged with the reason and excluded; it is never repaired. A fault on a
   tooth 0 touches the revolutions on both sides of it; any other fault, exactly one.
 * resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
-  missed or added an edge): the revolutions around the slip are flagged.
+  missed or added an edge) that lies at most :data:`MAX_RESYNC_SHIFT` teeth from where the last
+  clean revolution's count puts a gap of its size: the revolutions around the slip are flagged
+  and the revolution count is kept. A gap further off (a missed edge's doubled interval) is a
+  fault of its revolution; the count moves there only when the next gap agrees.
 * tolerates real wheels beside the gap: the ratios at the last tooth before the gap, at
   tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (1.8) from nominal, and a revolution
-  whose gap comes one edge early, one pitch longer, with no other fault, is kept without
+  whose gap comes one edge early, one pitch longer (its ratio nearer that than its own), with no
+  other fault, is kept without
   its last tooth (an attenuated tooth that gave no edge; ``mark_ticks`` holds -1 there).
 
 The output is a :class:`~crankpress.process.revolutions.Revolutions` with
@@ -36,7 +40,7 @@ per-tooth tables (:attr:`~crankpress.wheel.Wheel.sync_tables`): the expected rat
 tooth, which teeth follow a gap (flagged by the device, ratio above the wheel's threshold),
 which lie beside an irregular interval (the wider tolerance), and how tooth 0 is told from
 the other gaps - by its ratio, and with gaps of one size by the teeth since the previous
-gap. A slip resynchronises on the nearest gap of the same size. On a 60-2 wheel the tables
+gap. A slip resynchronises on the nearest place of a gap of the same size. On a 60-2 wheel the tables
 are the constants above, so the results are those of the one-gap kernel.
 
 Stage contract: ``teeth_step(state, block) -> (state, Revolutions)``, pure; the output
@@ -67,7 +71,8 @@ if TYPE_CHECKING:
     from .tooth_calibration import ToothCalibration
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
-           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "gap_ratio", "ToothStreamError"]
+           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "MAX_RESYNC_SHIFT", "gap_ratio", "resync_shift",
+           "ToothStreamError"]
 
 #: An interval longer than this factor times the previous one is the gap (3x nominal).
 GAP_RATIO = 2.0
@@ -88,11 +93,21 @@ GLITCH_RATIO = 1.5
 GAP_TOLERANCE = 1.8
 
 # fault codes of a revolution (the first fault found is reported)
-OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP = 0, 1, 2, 3, 4, 5, 6
-# carry layout (int64): previous two teeth (seq, ticks), sync, current revolution, counts of
-# slips and of revolutions kept without the tooth beside the gap, the last gap seen before sync
-C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE, C_EV = range(12)
-N_CARRY = 12
+OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP, GAP_OFF = 0, 1, 2, 3, 4, 5, 6, 7
+#: A gap where the count expects none resynchronises the count at once only when it lies at most
+#: this many teeth from a place of a gap of its size (edges missed or added since the count was
+#: last right); a gap further off (a missed edge's doubled interval looks like a gap of one) is a
+#: fault of its revolution, and the count moves there only when the next such gap confirms it.
+MAX_RESYNC_SHIFT = 4
+
+# carry layout (int64): previous two teeth (seq, ticks), tooth 0 of revolution 0 (may be negative
+# after a resynchronisation near the stream's start), current revolution, counts of slips and of
+# revolutions kept without the tooth beside the gap, the last gap seen before sync, whether the
+# count is synchronised, the last gap too far off to resynchronise on (seq, implied phase), and the
+# tooth 0 of revolution 0 as the last count that closed a clean revolution put it
+(C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE, C_EV, C_SYNC,
+ C_FAR, C_FAR_PHASE, C_TRUST) = range(16)
+N_CARRY = 16
 
 
 class ToothStreamError(ValueError):
@@ -133,7 +148,7 @@ class TeethState:
 
     @property
     def synced(self) -> bool:
-        return int(self.carry[C_SEQ0]) >= 0
+        return int(self.carry[C_SYNC]) == 1
 
     @property
     def slips(self) -> int:
@@ -148,7 +163,7 @@ class TeethState:
 
 def _fresh_carry() -> np.ndarray:
     c = np.zeros(N_CARRY, np.int64)
-    c[[C_S1, C_S2, C_SEQ0, C_EV]] = (-10, -10, -1, -1)
+    c[[C_S1, C_S2, C_SEQ0, C_EV, C_FAR, C_FAR_PHASE]] = (-10, -10, -1, -1, -1, -1)
     return c
 
 
@@ -163,6 +178,21 @@ def teeth_init(teeth: int = 60, missing: int = 2, *, wheel: Wheel | None = None)
     if not (teeth >= 8 and 1 <= missing <= teeth // 4):
         raise ValueError(f"need teeth >= 8 and 1 <= missing <= teeth/4, got {teeth}-{missing}")
     return TeethState(teeth=teeth, missing=missing, row=np.full(teeth - missing, -1, np.int64))
+
+
+def resync_shift(wheel: Wheel) -> int:
+    """How far (teeth) a gap may lie from its place on ``wheel`` for the count to resynchronise on
+    it at once: :data:`MAX_RESYNC_SHIFT`, less on a wheel whose gaps of one size lie so close that
+    a shift that large could take one for another (under half their distance)."""
+    tb = wheel.sync_tables
+    n = wheel.n_teeth
+    nearest = n
+    for k in np.unique(tb.event_class[tb.event_class >= 0]):
+        q = np.flatnonzero(tb.event_class == k)
+        if q.size > 1:
+            d = np.diff(np.concatenate([q, [q[0] + n]]))
+            nearest = min(nearest, int(d.min()))
+    return max(0, min(MAX_RESYNC_SHIFT, (nearest - 1) // 2))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -242,19 +272,20 @@ def _sync_teeth(seq, ticks, gap, n_missing, gap_ratio, glitch_ratio, c, cx, row,
     ev_count[0] = n_rev
     class_ratio = np.array([n_missing + 1.0])
     return _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, class_ratio, False,
-                       gap_ratio, n_missing + 2.0, glitch_ratio, c, cx, row,
+                       gap_ratio, n_missing + 2.0, glitch_ratio, min(MAX_RESYNC_SHIFT, (n_rev - 1) // 2), c, cx, row,
                        index, start, stop, code, pos, xr, n_have, marks)
 
 
 @numba.njit(cache=True, nogil=True)
 def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, class_ratio, need_count,
-                threshold, beside_ratio, glitch_ratio, c, cx, row,
+                threshold, beside_ratio, glitch_ratio, max_shift, c, cx, row,
                 index, start, stop, code, pos, xr, n_have, marks):
     """Gap sync and revolution checks over consecutive received teeth, any wheel.
 
     ``seq`` / ``ticks`` / ``gap``: sequence numbers (increasing, gaps = lost teeth),
     int64 ticks and device gap flags. The wheel enters as the per-tooth tables of
-    :class:`~crankpress.wheel.SyncTables` (``exp_ratio`` .. ``beside_ratio``). ``c`` / ``cx``
+    :class:`~crankpress.wheel.SyncTables` (``exp_ratio`` .. ``beside_ratio``); ``max_shift``: the
+    farthest a gap may lie from its place to resynchronise on at once (:func:`resync_shift`). ``c`` / ``cx``
     / ``row`` carry the state (updated in place). Completed revolutions go to the output
     rows; returns their number.
     """
@@ -268,7 +299,7 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
         if have:
             d0 = c[C_T1] - c[C_T2]
             ratio = d1 / d0 if d0 > 0 else np.inf
-        if c[C_SEQ0] < 0:  # not synchronised: both indicators must agree on the reference gap
+        if c[C_SYNC] == 0:  # not synchronised: both indicators must agree on the reference gap
             if g == 1 and have and d1 > 0 and ratio > threshold and np.isfinite(ratio):
                 found = _classify(ratio, class_ratio) == ev_class[0]
                 if found and need_count:  # gaps alike: the teeth since the previous gap tell
@@ -276,6 +307,8 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
                 c[C_EV] = s
                 if found:
                     c[C_SEQ0] = s
+                    c[C_TRUST] = s
+                    c[C_SYNC] = 1
                     _open(c, cx, row, 0, OK, 0, 0.0)
                     row[0] = t
                     c[C_NHAVE] = 1
@@ -294,52 +327,71 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
             f = _tooth_fault(p, g, have, ratio, d1, exp_ratio, event, wide, threshold, glitch_ratio)
             slip = event[p] == 0 and g == 1 and have and d1 > 0 and ratio > threshold
             e = 0
-            if slip:  # which gap it is: the nearest one of its size
+            d = 0
+            if slip:  # which gap it is: of the places of gaps of its size, the one nearest to where the
+                # last count that closed a clean revolution puts it (a few edges missed or added since)
                 k = _classify(ratio, class_ratio)
                 best = n_rev + 1
                 for q in range(n_rev):
                     if ev_class[q] == k:
-                        dq = (p - q) % n_rev
-                        dd = dq if dq <= n_rev // 2 else n_rev - dq
-                        if dd < best:
-                            best, e = dd, q
-            beside = slip and e == 0 and p == n_rev - 1 and c[C_CODE] == OK
-            if beside and ratio / beside_ratio < GAP_TOLERANCE and ratio / beside_ratio > 1.0 / GAP_TOLERANCE:
+                        dq = (s - q - c[C_TRUST]) % n_rev
+                        dd = dq if dq < n_rev - dq else dq - n_rev
+                        if abs(dd) < best:
+                            best, e, d = abs(dd), q, dd
+            # the tooth before the gap gave no edge: one edge short, and a gap one pitch too long (nearer
+            # to that than to the gap's own ratio: a gap one edge early at its own ratio is a slip)
+            beside = (slip and e == 0 and p == n_rev - 1 and c[C_CODE] == OK
+                      and ratio / beside_ratio < GAP_TOLERANCE and ratio * ratio > beside_ratio * exp_ratio[0])
+            if slip and not beside:
+                if abs(d) > max_shift:  # too far to be a few edges missed or added: the next gap must agree
+                    phase = (s - e) % n_rev
+                    confirmed = c[C_FAR] >= 0 and c[C_FAR_PHASE] == phase
+                    c[C_FAR], c[C_FAR_PHASE] = s, phase
+                    if not confirmed:
+                        slip = False  # a fault of this revolution; the count goes on
+                if c[C_CODE] == OK:
+                    c[C_CODE], c[C_POS], cx[0] = SLIP if slip else GAP_OFF, p, ratio
+            if beside:
                 # one edge short and a gap one pitch too long: the tooth before the gap gave
                 # no edge (attenuated); keep the revolution without it
                 c[C_BESIDE] += 1
                 n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr, n_have, marks)
                 new_rev = c[C_REV] + 1
                 c[C_SEQ0] = s - n_rev * new_rev
+                c[C_TRUST] = c[C_SEQ0]
                 _open(c, cx, row, new_rev, OK, 0, 0.0)
                 row[0] = t
                 c[C_NHAVE] = 1
             elif slip:  # a gap where the count says none: the wheel count slipped
                 c[C_SLIPS] += 1
-                if c[C_CODE] == OK:
-                    c[C_CODE], c[C_POS], cx[0] = SLIP, p, ratio
-                a = c[C_REV] * n_rev + p
-                dq = (p - e) % n_rev
-                a2 = a - dq if dq <= n_rev // 2 else a + (n_rev - dq)  # the gap's nearest place
-                if a2 >= n_rev * (c[C_REV] + 1):  # gap came early: close the short revolution
-                    n_out = _emit(c, cx, row, t if e == 0 else -1, n_out, index, start, stop, code, pos,
-                                  xr, n_have, marks)
-                    c[C_SEQ0] = s - a2
-                    _open(c, cx, row, c[C_REV] + 1, OK if e == 0 else SLIP, e, ratio if e else 0.0)
+                c[C_FAR] = -1
+                seq0 = c[C_TRUST] + d
+                if abs(d) > max_shift:
+                    c[C_TRUST] = seq0  # seen twice: the count moves there
+                a2 = s - seq0  # the gap's place in the new count
+                new_rev = a2 // n_rev
+                c[C_SEQ0] = seq0
+                if new_rev > c[C_REV]:  # gap came early: close the short revolution
+                    n_out = _emit(c, cx, row, t if e == 0 and new_rev == c[C_REV] + 1 else -1, n_out, index, start,
+                                  stop, code, pos, xr, n_have, marks)
+                    while new_rev > c[C_REV] + 1:  # revolutions the count missed (seen-twice resync)
+                        _open(c, cx, row, c[C_REV] + 1, SLIP, 0, ratio)
+                        n_out = _emit(c, cx, row, -1, n_out, index, start, stop, code, pos, xr, n_have, marks)
+                    _open(c, cx, row, new_rev, OK if e == 0 else SLIP, e, ratio if e else 0.0)
                     row[e] = t
                     c[C_NHAVE] = 1
-                elif e == 0:  # gap came late: drop the few teeth since the missed tooth 0
-                    c[C_SEQ0] = s - n_rev * c[C_REV]
+                elif new_rev == c[C_REV] and e == 0:  # gap came late: drop the few teeth since the missed tooth 0
                     _open(c, cx, row, c[C_REV], OK, 0, 0.0)
                     row[0] = t
                     c[C_NHAVE] = 1
-                else:  # another gap: the open revolution (flagged) goes on from it
-                    c[C_SEQ0] = s - (n_rev * c[C_REV] + e)
+                else:  # another gap, or a gap of the revolution before: the open one (flagged) goes on
                     row[e] = t
                     c[C_NHAVE] += 1
             elif r == c[C_REV] + 1:  # p == 0: closes the open revolution, opens the next
                 if f != OK and c[C_CODE] == OK:
                     c[C_CODE], c[C_POS], cx[0] = f, 0, ratio
+                if c[C_CODE] == OK:
+                    c[C_TRUST] = c[C_SEQ0]  # a clean revolution: its count is right
                 n_out = _emit(c, cx, row, t, n_out, index, start, stop, code, pos, xr,
                               n_have, marks)
                 _open(c, cx, row, r, f, 0, ratio)
@@ -397,6 +449,10 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2,
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
                 f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution, or the "
                 f"wheel is not {wheel_name})")
+    if code == GAP_OFF:
+        return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree), too far from any place of a gap for a few "
+                f"edges missed or added: an edge missed before tooth {p} (its doubled interval looks like a gap), "
+                f"or the wheel is not {wheel_name}; the count goes on (it moves there only if the next gap agrees)")
     return ""
 
 
@@ -489,7 +545,7 @@ def teeth_step(state: TeethState, block: ToothBlock) -> tuple[TeethState, Revolu
     tb = wheel.sync_tables
     m = _sync_wheel(seq, ticks, np.ascontiguousarray(block.gap, dtype=np.uint8), tb.ratio, tb.event, tb.wide,
                     tb.event_class, tb.event_count, tb.class_ratio, tb.need_count, tb.threshold, tb.beside_ratio,
-                    GLITCH_RATIO, c, cx, row, index, start, stop, code, pos, xr, n_have, marks)
+                    GLITCH_RATIO, resync_shift(wheel), c, cx, row, index, start, stop, code, pos, xr, n_have, marks)
     reasons = tuple((int(index[i]), teeth_reason(int(code[i]), int(pos[i]), float(xr[i]), n_rev,
                                                  state.missing, wheel))
                     for i in range(m) if code[i] != OK)

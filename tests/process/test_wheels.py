@@ -26,7 +26,15 @@ from crankpress.acquire.sim.pickup import PickupConfig, pickup_signal
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
 from crankpress.process.kinematics import kinematics_flush, kinematics_step
-from crankpress.process.teeth import GLITCH, _sync_wheel, teeth_init, teeth_reason, teeth_step, tooth_kinematics_init
+from crankpress.process.teeth import (
+    GLITCH,
+    _sync_wheel,
+    resync_shift,
+    teeth_init,
+    teeth_reason,
+    teeth_step,
+    tooth_kinematics_init,
+)
 from crankpress.recording.blocks import ToothBlock
 from crankpress.recording.info import RecordingInfo, RecordingKind
 from crankpress.recording.reader import open_recording
@@ -319,7 +327,7 @@ def test_kernel_against_numpy_reference(pattern):
         xr, nh, mk = np.empty(cap), np.empty(cap, np.int64), np.full((cap, wheel.n_teeth), -1, np.int64)
         tb = wheel.sync_tables
         k = fn(seq, ticks, gap[keep], tb.ratio, tb.event, tb.wide, tb.event_class, tb.event_count, tb.class_ratio,
-               tb.need_count, tb.threshold, tb.beside_ratio, 1.5, c, cx, row, *arrs, xr, nh, mk)
+               tb.need_count, tb.threshold, tb.beside_ratio, 1.5, resync_shift(wheel), c, cx, row, *arrs, xr, nh, mk)
         res.append([a[:k] for a in arrs] + [mk[:k]])
     for a, b in zip(*res):
         assert np.array_equal(a, b)
