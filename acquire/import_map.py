@@ -460,11 +460,19 @@ def _wheel_of(origin, name, t, edges, where=None):
 
     where = where or f"sampled.{name}"
     advice = EDGE_LIST_ADVICE if where.startswith("edges.") else SAMPLED_ADVICE
-    guess = detect_wheel(edges)
+    why = []  # a WheelDoubt when no wheel was detected
+    guess = detect_wheel(edges, why=why)
     stated = stated_wheel(where, t)
     if stated is None:
+        if guess is None and why and why[0].too_short:
+            names = why[0].fits or ("36-2-1",)
+            raise SourceError(f"{origin}: {where}: the wheel cannot be detected: {why[0].reason}. Set the wheel in "
+                              f"[{where}]: " + " or ".join(f"wheel = \"{n}\"" for n in names)
+                              + (" (the one the engine has)" if len(names) > 1 else "")
+                              + ", or record more revolutions")
         if guess is None:
-            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular pattern of gaps, "
+            detail = f" ({why[0].reason})" if why else ""
+            raise SourceError(f"{origin}: {where}: found {edges.size} edges but no regular pattern of gaps{detail}, "
                               "so the wheel cannot be detected; give the wheel in the mapping (wheel = \"36-2-1\", "
                               f"or teeth and missing), or {advice}")
         partial = "teeth" in t or "missing" in t

@@ -37,7 +37,7 @@ from ..wheel import Wheel, WheelError
 __all__ = ["EdgeState", "AutoEdgeState", "extract_edges", "extract_edges_auto", "find_gaps", "tooth_block",
            "counter_block", "WheelGuess", "detect_wheel", "split_gaps", "merge_split_teeth", "drop_glitches",
            "transitions", "gap_quality", "PLAUSIBLE_MAX_RPM", "PLAUSIBLE_MAX_TEETH", "GLITCH_FRACTION", "GLITCH_US",
-           "close_edges", "double_edge_markers"]
+           "close_edges", "double_edge_markers", "WheelDoubt"]
 
 #: The highest crank speed a recorded engine is taken to reach, rpm, and the most teeth a crank
 #: wheel has: together the shortest plausible tooth period, 60 / (20000 * 60) s = 50 us.
@@ -379,20 +379,23 @@ def _tooth_usually_missed(win, span, count, closing_gap, k, share):
     return tuple(out), float(agree.mean())
 
 
-def _detect_pattern(t, p, nb, gaps, min_revolutions):
+def _detect_pattern(t, p, nb, gaps, min_revolutions, period=0):
     """A wheel with several gaps per revolution: the spans (pitches) and tooth counts between
     consecutive gaps repeat with a period of ``k > 1`` gaps (False: they do, over fewer than
-    ``min_revolutions`` revolutions; None: they do not)."""
+    ``min_revolutions`` revolutions; None: they do not). ``period``: take ``k`` as given (a
+    capture too short to show it repeat)."""
     ends = gaps + 1  # the first tooth after each gap
     seg_t = np.diff(t[ends])
     pitch = np.array([np.median(nb[a:b]) for a, b in zip(gaps[:-1], gaps[1:])])
     span = np.round(seg_t / pitch).astype(np.int64)
     count = np.diff(gaps)
-    k = _period(span * 1000 + count)
+    k = period or _period(span * 1000 + count)
     if k <= 1:
         k = _period_within_one(span, count)  # a count varies by one: a tooth beside a gap often missed
         if k <= 1:
             return None
+    if span.size < k:
+        return None
     win, share, revs = _modal_window(span, count, k)
     if revs < min_revolutions:
         return False  # several gaps per revolution, but too few revolutions to tell the wheel
@@ -464,7 +467,45 @@ def split_gaps(t: np.ndarray, nb: np.ndarray, gaps: np.ndarray) -> np.ndarray:
     return gaps[keep]
 
 
-def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | None:
+@dataclass(frozen=True)
+class WheelDoubt:
+    """Why :func:`detect_wheel` tells no wheel: ``reason`` (a sentence) and the wheels the edges
+    fit (``fits``, names; more than one: they would give different angles)."""
+
+    reason: str
+    fits: tuple[str, ...] = ()
+    #: Whether the capture holds too few revolutions for detection (the edges may fit a wheel).
+    too_short: bool = False
+
+
+#: Share of the stretches between consecutive gaps that must span the same number of pitches for
+#: the edges to be read as a one-gap wheel (one gap per revolution; a few defects allowed).
+ONE_GAP_SHARE = 0.75
+
+
+def _too_short(t, min_revolutions, what):
+    """Why a capture tells no wheel: ``what`` it shows, and the wheels it fits when read from a
+    single revolution (:func:`detect_wheel` with ``min_revolutions=1``); a one-gap reading whose
+    stretches between gaps differ also fits a wheel with two gaps per revolution (18-1, 36-2-1)."""
+    fits = []
+    short = detect_wheel(t, min_revolutions=1) if min_revolutions > 1 else None
+    if short is not None:
+        fits.append(short.name)
+        p = np.diff(t)
+        nb = _neighbour_pitch(p)
+        gaps = split_gaps(t, nb, np.flatnonzero(p > 1.4 * nb))
+        if short.wheel is not None and short.wheel.single_gap and gaps.size >= 3 and np.ptp(np.diff(gaps)) > 0:
+            two = _detect_pattern(t, p, nb, gaps, 0, period=2)
+            if two is not None and two is not False and two.name not in fits and two.teeth <= PLAUSIBLE_MAX_TEETH:
+                fits.append(two.name)
+    fit = ("; the edges fit " + " and ".join(fits) + (", which give different angles" if len(fits) > 1 else "")
+           if fits else "")
+    return WheelDoubt(f"{what} in {t.size} edges: too few revolutions to tell the wheel (detection needs "
+                      f"{min_revolutions}){fit}", tuple(fits), too_short=True)
+
+
+def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3,
+                 why: list[WheelDoubt] | None = None) -> WheelGuess | None:
     """The wheel of a tooth signal from its edge times (None if unclear).
 
     A gap is a period more than 1.4 times both its neighbours' median over the 8 periods
@@ -484,20 +525,41 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
     Needs ``min_revolutions`` complete revolutions.
     """
     t = np.asarray(t_s, dtype=np.float64)
+    def say(reason, fits=(), too_short=False):
+        if why is not None:
+            why.append(reason if isinstance(reason, WheelDoubt) else WheelDoubt(reason, tuple(fits), too_short))
+
     if t.size < 16:
+        say(f"only {t.size} edges, too few to tell a wheel")
         return None
     p = np.diff(t)
     nb = _neighbour_pitch(p)
     gaps = split_gaps(t, nb, np.flatnonzero(p > 1.4 * nb))  # period index i: t[i] -> t[i + 1]
     if gaps.size < min_revolutions + 1:
-        return _detect_extra_tooth(t, p, nb, min_revolutions)
+        extra = _detect_extra_tooth(t, p, nb, min_revolutions)
+        if extra is None and gaps.size >= 2:
+            say(_too_short(t, min_revolutions, f"{gaps.size - 1} stretch{'es' if gaps.size > 2 else ''} between gaps"))
+        elif extra is None:
+            say(f"{gaps.size} gaps in {t.size} edges: no pattern of gaps to tell a wheel by")
+        return extra
     multi = _detect_pattern(t, p, nb, gaps, min_revolutions)
     if multi is False:
+        say(_too_short(t, min_revolutions, "a pattern of several gaps seen"))
         return None
     if multi is not None:
         return multi
     counts = np.diff(gaps)  # edges per revolution (gap to gap)
     if np.any(counts < 2):  # gaps one tooth apart: not a one-gap wheel (too little of a pattern)
+        if t.size < min_revolutions * PLAUSIBLE_MAX_TEETH:  # a short capture: a wheel with several gaps?
+            say(_too_short(t, min_revolutions, "gaps one tooth apart (a wheel with several gaps?) seen"))
+        else:
+            say("gaps one tooth apart, not a pattern of whole revolutions")
+        return None
+    span = counts - 1 + np.round(p[gaps[1:]] / nb[gaps[1:]])  # pitches from gap to gap
+    vals, freq = np.unique(span, return_counts=True)
+    if freq.max() < ONE_GAP_SHARE * span.size:  # stretches of different lengths: not one gap per revolution
+        say(_too_short(t, min_revolutions, "stretches between gaps of " + " and ".join(
+            f"{v:g}" for v in vals.tolist()) + " pitches (so not one gap per revolution)"))
         return None
     rev_t = t[gaps[1:] + 1] - t[gaps[:-1] + 1]
     vals, freq = np.unique(counts, return_counts=True)
@@ -515,7 +577,20 @@ def detect_wheel(t_s: ArrayLike, *, min_revolutions: int = 3) -> WheelGuess | No
         share = float(np.mean(more | (counts == edges - 1)))
     missing = teeth - edges
     if teeth < 8 or not 1 <= missing <= teeth // 4:
+        say(f"{edges} edges between gaps of {gap_pitches:.1f} pitches on {teeth} pitch positions: not a "
+            "missing-tooth wheel")
         return None
+    if np.any(counts != counts[0]) and counts.size < 2 * min_revolutions:
+        # revolutions of two kinds in turn, too few to tell: one gap with the tooth beside it often
+        # missed (an 18-1), or two gaps per revolution (a 36-2-1) - different angles
+        two = _detect_pattern(t, p, nb, gaps, 0, period=2)
+        if (two is not None and two is not False and two.wheel != Wheel.missing_tooth(teeth, missing)
+                and two.teeth <= PLAUSIBLE_MAX_TEETH):  # (a wheel of up to 60 positions: not two revolutions of one)
+            say(f"{counts.size} stretches between gaps of {' and '.join(str(c) for c in np.unique(counts))} edges "
+                f"in {t.size} edges: too few revolutions to tell the wheel (detection needs {min_revolutions}); "
+                f"the edges fit {teeth}-{missing} (the tooth before its gap often missed) and {two.name}, which give "
+                "different angles", (f"{teeth}-{missing}", two.name), too_short=True)
+            return None
     return WheelGuess(teeth, missing, edges, gap_pitches, int(counts.size), share,
                       Wheel.missing_tooth(teeth, missing))
 
