@@ -19,6 +19,10 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
   1, else 1), and no tooth may be lost (a gap in the sequence numbers). A revolution
   that fails is flagged with the reason and excluded; it is never repaired. A fault on a
   tooth 0 touches the revolutions on both sides of it; any other fault, exactly one.
+* flags a tooth after a gap that gave no edge (both revolutions around it for tooth 0): a gap
+  one pitch too long (its ratio nearer that than its own) after a tooth whose interval is regular
+  within :data:`REGULAR_BEFORE_GAP` (the next tooth would be taken for it, every later tooth a
+  pitch off);
 * resynchronises when flag and ratio agree on a gap at an unexpected tooth (the device
   missed or added an edge) that lies at most :data:`MAX_RESYNC_SHIFT` teeth from where the last
   clean revolution's count puts a gap of its size: the revolutions around the slip are flagged
@@ -26,8 +30,7 @@ numbers the teeth it sends (:class:`~crankpress.recording.blocks.ToothBlock`; ov
   fault of its revolution; the count moves there only when the next gap agrees.
 * tolerates real wheels beside the gap: the ratios at the last tooth before the gap, at
   tooth 0 and at tooth 1 may lie ``GAP_TOLERANCE`` (1.8) from nominal, and a revolution
-  whose gap comes one edge early, one pitch longer (its ratio nearer that than its own), with no
-  other fault, is kept without
+  whose gap comes one edge early, one pitch longer, with no other fault, is kept without
   its last tooth (an attenuated tooth that gave no edge; ``mark_ticks`` holds -1 there).
 
 The output is a :class:`~crankpress.process.revolutions.Revolutions` with
@@ -71,7 +74,8 @@ if TYPE_CHECKING:
     from .tooth_calibration import ToothCalibration
 
 __all__ = ["TeethState", "teeth_init", "teeth_step", "teeth_reason", "tooth_kinematics_init",
-           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "MAX_RESYNC_SHIFT", "gap_ratio", "resync_shift",
+           "GAP_RATIO", "GLITCH_RATIO", "GAP_TOLERANCE", "MAX_RESYNC_SHIFT", "REGULAR_BEFORE_GAP", "gap_ratio",
+           "resync_shift",
            "ToothStreamError"]
 
 #: An interval longer than this factor times the previous one is the gap (3x nominal).
@@ -93,7 +97,11 @@ GLITCH_RATIO = 1.5
 GAP_TOLERANCE = 1.8
 
 # fault codes of a revolution (the first fault found is reported)
-OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP, GAP_OFF = 0, 1, 2, 3, 4, 5, 6, 7
+OK, LOST, FLAG, RATIO, GLITCH, NONINC, SLIP, GAP_OFF, NO_TOOTH0 = 0, 1, 2, 3, 4, 5, 6, 7, 8
+#: How close to its expected ratio the interval into the tooth before the gap must lie for a gap
+#: one pitch too long to mean that tooth 0 gave no edge (rather than that tooth coming early: a
+#: real wheel's tooth before the gap moves, and a gap ratio of 3.5 needs it 0.1 pitch early).
+REGULAR_BEFORE_GAP = 1.05
 #: A gap where the count expects none resynchronises the count at once only when it lies at most
 #: this many teeth from a place of a gap of its size (edges missed or added since the count was
 #: last right); a gap further off (a missed edge's doubled interval looks like a gap of one) is a
@@ -104,10 +112,11 @@ MAX_RESYNC_SHIFT = 4
 # after a resynchronisation near the stream's start), current revolution, counts of slips and of
 # revolutions kept without the tooth beside the gap, the last gap seen before sync, whether the
 # count is synchronised, the last gap too far off to resynchronise on (seq, implied phase), and the
-# tooth 0 of revolution 0 as the last count that closed a clean revolution put it
+# tooth 0 of revolution 0 as the last count that closed a clean revolution put it, the third
+# tooth back (seq, ticks)
 (C_S1, C_T1, C_S2, C_T2, C_SEQ0, C_REV, C_CODE, C_POS, C_NHAVE, C_SLIPS, C_BESIDE, C_EV, C_SYNC,
- C_FAR, C_FAR_PHASE, C_TRUST) = range(16)
-N_CARRY = 16
+ C_FAR, C_FAR_PHASE, C_TRUST, C_S3, C_T3) = range(18)
+N_CARRY = 18
 
 
 class ToothStreamError(ValueError):
@@ -163,7 +172,7 @@ class TeethState:
 
 def _fresh_carry() -> np.ndarray:
     c = np.zeros(N_CARRY, np.int64)
-    c[[C_S1, C_S2, C_SEQ0, C_EV, C_FAR, C_FAR_PHASE]] = (-10, -10, -1, -1, -1, -1)
+    c[[C_S1, C_S2, C_S3, C_SEQ0, C_EV, C_FAR, C_FAR_PHASE]] = (-10, -10, -10, -1, -1, -1, -1)
     return c
 
 
@@ -325,6 +334,13 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
             r = rel // n_rev
             p = rel - r * n_rev
             f = _tooth_fault(p, g, have, ratio, d1, exp_ratio, event, wide, threshold, glitch_ratio)
+            if f == OK and event[p] == 1 and have and c[C_S2] - 1 == c[C_S3] and c[C_T2] > c[C_T3]:
+                # a gap one pitch too long (its ratio nearer that than its own) after a regular tooth:
+                # the tooth after the gap gave no edge, the next one would be taken for it
+                longer = exp_ratio[p] * (1.0 + exp_ratio[(p + 1) % n_rev])
+                q = (c[C_T1] - c[C_T2]) / (c[C_T2] - c[C_T3]) / exp_ratio[(p - 1) % n_rev]
+                if ratio * ratio > longer * exp_ratio[p] and 1.0 / REGULAR_BEFORE_GAP < q < REGULAR_BEFORE_GAP:
+                    f = NO_TOOTH0
             slip = event[p] == 0 and g == 1 and have and d1 > 0 and ratio > threshold
             e = 0
             d = 0
@@ -338,10 +354,15 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
                         dd = dq if dq < n_rev - dq else dq - n_rev
                         if abs(dd) < best:
                             best, e, d = abs(dd), q, dd
-            # the tooth before the gap gave no edge: one edge short, and a gap one pitch too long (nearer
-            # to that than to the gap's own ratio: a gap one edge early at its own ratio is a slip)
+            # the tooth before the gap gave no edge: one edge short, and a gap one pitch too long (within
+            # the tolerance of real wheels beside the gap); measured over the last two intervals, so
+            # that a tooth before it that moves does not hide the missing pitch, it must be nearer
+            # that than a gap of its own length with an edge missed elsewhere (a slip)
             beside = (slip and e == 0 and p == n_rev - 1 and c[C_CODE] == OK
-                      and ratio / beside_ratio < GAP_TOLERANCE and ratio * ratio > beside_ratio * exp_ratio[0])
+                      and ratio / beside_ratio < GAP_TOLERANCE and ratio / beside_ratio > 1.0 / GAP_TOLERANCE)
+            if beside and c[C_S2] - 1 == c[C_S3] and c[C_T2] > c[C_T3]:
+                span = (t - c[C_T2]) / (c[C_T2] - c[C_T3])
+                beside = span * span > (beside_ratio + 1.0) * (exp_ratio[0] + 1.0)
             if slip and not beside:
                 if abs(d) > max_shift:  # too far to be a few edges missed or added: the next gap must agree
                     phase = (s - e) % n_rev
@@ -402,6 +423,7 @@ def _sync_wheel(seq, ticks, gap, exp_ratio, event, wide, ev_class, ev_count, cla
                     c[C_CODE], c[C_POS], cx[0] = f, p, ratio
                 row[p] = t
                 c[C_NHAVE] += 1
+        c[C_S3], c[C_T3] = c[C_S2], c[C_T2]
         c[C_S2], c[C_T2] = c[C_S1], c[C_T1]
         c[C_S1], c[C_T1] = s, t
     return n_out
@@ -449,6 +471,10 @@ def teeth_reason(code: int, p: int, x: float, n_rev: int = 58, missing: int = 2,
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree): tooth count slipped, resynchronised "
                 f"({'an edge too many' if p < n_rev // 2 else 'an edge missed'} in this revolution, or the "
                 f"wheel is not {wheel_name})")
+    if code == NO_TOOTH0:
+        return (f"gap into tooth {p} one pitch too long (ratio {x:.2f}) after a regular tooth: tooth {p} gave no "
+                "edge (the next tooth would be taken for it, every later tooth a pitch off), or the wheel is not "
+                f"{wheel_name}")
     if code == GAP_OFF:
         return (f"gap found at tooth {p} (flag and ratio {x:.2f} agree), too far from any place of a gap for a few "
                 f"edges missed or added: an edge missed before tooth {p} (its doubled interval looks like a gap), "

@@ -52,8 +52,9 @@ def test_one_missed_or_extra_edge_costs_its_revolution(pattern, engine, tooth0_d
     turn: the revolution count is that of the clean stream, every kept revolution's teeth are the
     truth's (none shifted by a pitch), and only the revolution with the fault is flagged - two
     where the fault hides the gap itself (the tooth two before the gap missed: its doubled
-    interval makes the gap's ratio 1.5; an edge inside the gap), none when the tooth before the
-    gap gave no edge (kept without it)."""
+    interval makes the gap's ratio 1.5; an edge inside the gap; tooth 0 missed, before which kept
+    the revolution after it a pitch off), none when the tooth before the gap gave no edge (kept
+    without it)."""
     wheel = Wheel.from_pattern(pattern)
     n = wheel.n_teeth
     ts, tooth = stream(pattern, engine, tooth0_deg)
@@ -82,6 +83,12 @@ def test_one_missed_or_extra_edge_costs_its_revolution(pattern, engine, tooth0_d
             if kind == "miss" and p == n - 1:
                 expect = []  # the tooth before the gap gave no edge: kept without it
                 assert st.missed_beside_gap == 1 and out["mark_ticks"][out["index"] == rev][0, -1] == -1, where
+            elif kind == "miss" and p == 0:
+                expect = [rev - 1, rev]  # tooth 0 gave no edge: both revolutions that share it
+                assert why[rev - 1] == why[rev] and "tooth 0 gave no edge" in why[rev], (where, why)
+            elif kind == "miss" and wheel.sync_tables.event[p] and p > 0:
+                expect = [rev]  # a tooth after another gap gave no edge (36-2-1: its gap of one then looks like
+                # the gap of two; before, the revolution was kept with 15 teeth a pitch off)
             elif kind == "miss" and p == n - 2 or kind == "extra" and p == n - 1:
                 expect = [rev, rev + 1]  # the gap itself disturbed: the revolutions on both sides of it
             else:
