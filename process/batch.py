@@ -84,6 +84,7 @@ class BatchJob:
     tooth_calibration: Path | None = None
     engine: Path | None = None
     engine_override: bool = False
+    adc_clock_ppm: float = 0.0  # the ADC's clock against the counters' (``process --adc-clock-ppm``)
     model: Path | None = None
     predict: Callable[..., Any] | None = None  # write_predictions(model, derived, out, overwrite=, warn=)
     inputs_sha256: tuple = ()  # (name, sha256 or None) of the calibration, engine and model files
@@ -160,11 +161,12 @@ def files_sha256(paths: Sequence[Path]) -> str:
 
 def made_from(job: BatchJob, source_sha256: str) -> dict:
     """What ``job``'s outputs are made from, as its manifest records it: the source's and every input
-    file's SHA-256 (None: not given), ``engine_override``, the code version (:func:`code_version`)
-    and where the outputs go (relative to ``out``)."""
+    file's SHA-256 (None: not given), ``engine_override``, the ADC clock when one is given, the code
+    version (:func:`code_version`) and where the outputs go (relative to ``out``)."""
     rel = {"derived": job.derived.relative_to(job.out).as_posix(),
            "predicted": job.predicted.relative_to(job.out).as_posix() if job.predicted is not None else None}
     return {"source_sha256": source_sha256, **dict(job.inputs_sha256), "engine_override": job.engine_override,
+            **({"adc_clock_ppm": job.adc_clock_ppm} if job.adc_clock_ppm else {}),
             "code": job.code if job.code is not None else code_version(), "layout": rel}
 
 
@@ -276,7 +278,8 @@ def process_task(job: BatchJob) -> TaskResult:
     summary = process_file(job.src, job.derived, encoder=job.encoder, tooth_calibration=job.tooth_calibration,
                            engine=job.engine, engine_override=job.engine_override, overwrite=True,
                            only_its_calibration=True, say=notes.append, warn=notes.append, source_sha256=sha,
-                           overlap=False)  # one thread a task: the workers fill the cores (the same bytes)
+                           overlap=False,  # one thread a task: the workers fill the cores (the same bytes)
+                           adc_clock_ppm=job.adc_clock_ppm)
     refusal = refuse_unusable(summary, job.src)
     if refusal is not None:
         raise BatchError(refusal.removeprefix("error: "))
@@ -421,7 +424,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
               progress: bool = True, tooth_calibration: Path | None = None, engine_override: bool = False,
               predict: Callable[..., Any] | None = None, warm: Callable[[], object] | None = None,
               model_files: Sequence[Path] = (), debug: bool = False,
-              echo: Callable[[str], object] | None = None) -> BatchSummary:
+              echo: Callable[[str], object] | None = None, adc_clock_ppm: float = 0.0) -> BatchSummary:
     """Process every raw recording of ``inputs`` on a Dask cluster into ``out`` (module doc: the layout).
 
     Parameters
@@ -430,9 +433,10 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
         Raw recordings (.mcap); their keys and outputs are relative to their common folder.
     out : Path
         The output folder (created).
-    encoder, tooth_calibration, engine, engine_override
+    encoder, tooth_calibration, engine, engine_override, adc_clock_ppm
         As ``crankpress process``'s options, the same for every recording (each recording takes the
-        calibration of its chain and leaves out the other).
+        calibration of its chain and leaves out the other; the ADC clock: a campaign recorded with one
+        pair of DAQ devices).
     model : Path, optional
         A model (``crankpress train``): every processed recording is predicted too (``predict``) and
         its table gets the ``reconstructed_*`` columns.
@@ -479,6 +483,11 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     start = time.perf_counter()
     address, n_workers = parse_scheduler(scheduler, workers)
     check_shared_inputs(encoder=encoder, tooth_calibration=tooth_calibration, engine=engine)
+    from .adc import adc_clock_problem
+
+    clock = adc_clock_problem(adc_clock_ppm)
+    if clock is not None:
+        raise BatchError(f"--adc-clock-ppm: {clock}")
     out = Path(out).resolve()
     srcs = [Path(p).resolve() for p in inputs]
     root = campaign_root(out, srcs)
@@ -495,6 +504,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                              encoder=Path(encoder).resolve() if encoder else None,
                              tooth_calibration=Path(tooth_calibration).resolve() if tooth_calibration else None,
                              engine=Path(engine).resolve() if engine else None, engine_override=engine_override,
+                             adc_clock_ppm=adc_clock_ppm,
                              model=Path(model).resolve() if model else None, predict=predict,
                              inputs_sha256=tuple(inputs_sha256), force=force))
     keys = [j.key for j in jobs]

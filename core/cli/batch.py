@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .options import add_command, add_input, add_quiet
+from .options import add_adc_clock_option, add_command, add_input, add_quiet
 
 __all__ = ["add_batch", "run_batch_cmd", "expand_inputs", "warm_worker", "COMMANDS"]
 
@@ -65,6 +65,7 @@ def add_batch(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", default="local", metavar="WHERE",
                    help="local (default: a cluster on this machine, one worker a usable core), local:N (N workers), "
                         "or tcp://HOST:PORT of a running `dask scheduler`")
+    add_adc_clock_option(p)
     p.add_argument("--force", action="store_true", help="redo every recording, also those up to date")
     add_quiet(p, "no progress bar")
 
@@ -152,7 +153,7 @@ def run_batch_cmd(args: argparse.Namespace) -> int:
     summary = run_batch(inputs, out, encoder=args.encoder, tooth_calibration=args.tooth_calibration,
                         engine=args.engine, engine_override=args.engine_override, model=args.model,
                         model_files=model_names, predict=predict, scheduler=args.scheduler, force=args.force,
-                        progress=not args.quiet, warm=warm_worker, debug=args.debug,
+                        progress=not args.quiet, warm=warm_worker, debug=args.debug, adc_clock_ppm=args.adc_clock_ppm,
                         echo=functools.partial(tqdm.write, file=sys.stdout))
     print(format_batch_summary(summary, out))
     return 0 if summary.ok else 1

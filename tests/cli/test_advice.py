@@ -68,7 +68,7 @@ PRINTED_BY = {
     ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
     ("model/multi.py", "--encoder"): ("process",),  # predict/evaluate: process the recording with it
-    ("process/tdc.py", "--adc-clock-ppm"): ("process",),
+    ("process/tdc.py", "--adc-clock-ppm"): ("process", "batch"),
     ("process/tdc.py", "--fired"): ("tdc",),
     ("viz/stream.py", "--viewer"): VIEWERS,
 }

@@ -325,3 +325,29 @@ def test_a_tasks_partition_keeps_every_reconstructed_row(tmp_path):
     assert np.isnan(last["pmax_bar"]) and pd.isna(last["source"]) and last["reconstructed_source"] == "RAGD"
     first = measured[0].cycle  # its outside_validity marker: every cylinder of that cycle, no other
     assert t["outside_validity"].tolist() == [c == first for c in t["cycle"]]
+
+
+def test_a_campaigns_adc_clock_is_applied_and_part_of_up_to_date(tmp_path):
+    """``batch --adc-clock-ppm`` (a campaign recorded with one pair of DAQ devices whose clocks differ)
+    processes every recording as ``process --adc-clock-ppm`` does, and another clock redoes it."""
+    from crankpress.acquire.sim.config import SimConfig
+    from crankpress.process.offline import process_file
+    from crankpress.recording.reader import open_recording
+
+    src = tmp_path / "runs" / "drift.mcap"
+    src.parent.mkdir()
+    record(SimTestBed(SimConfig().replace(adc={"clock_error_ppm": 60.0}), speed_rpm=1500, load_nm=15, cycles=60,
+                      seed=1), src, progress=False)
+    out = tmp_path / "out"
+    job = BatchJob(src, "drift", out, out / "derived" / "drift_processed.mcap", None, code=code_version())
+    plain = process_task(job)
+    assert any("drifts against the crank" in n for n in plain.notes)
+    fixed = dataclasses.replace(job, adc_clock_ppm=60.0)
+    result = process_task(fixed)
+    assert result.status == "processed"  # another clock: not up to date
+    assert not any("drifts against the crank" in n for n in result.notes)
+    alone = tmp_path / "alone.mcap"
+    process_file(src, alone, adc_clock_ppm=60.0)
+    got = [b.theta_pmax_deg for _, _, b in open_recording(job.derived).iter_messages(["/derived/cycles"])]
+    assert got == [b.theta_pmax_deg for _, _, b in open_recording(alone).iter_messages(["/derived/cycles"])]
+    assert process_task(fixed).status == "skipped"
