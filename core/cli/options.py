@@ -116,7 +116,7 @@ def add_overwrite(parser: argparse.ArgumentParser) -> None:
 
 def add_adc_clock_option(parser: argparse._ActionsContainer) -> None:
     """``--adc-clock-ppm PPM``: the ADC's clock against the counters' (``process``, ``tdc``, ``batch``)."""
-    parser.add_argument("--adc-clock-ppm", type=float, default=0.0, metavar="PPM",
+    parser.add_argument("--adc-clock-ppm", type=FINITE_FLOAT, default=0.0, metavar="PPM",
                         help="the ADC's sample clock runs PPM ppm fast against the counters' (negative: slow), as "
                              "`process` measures it when it warns that the pressure drifts against the crank: the "
                              "samples are placed on the crank at the stated rate times 1 + PPM 1e-6 (also for "
