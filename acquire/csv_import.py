@@ -26,7 +26,10 @@ printed to 1 us: steps of 13 and 14 us) is taken at its printed precision
 (:func:`time_quantum`): the rate is the least-squares slope of its uniform start, every
 step must lie within one quantum of ``1 / rate``, and every row within one quantum (plus
 what the rate's own uncertainty adds over the rows) of the uniform time line from row 0,
-so the mean rate over the whole file agrees too.
+so the mean rate over the whole file agrees too. A ``sample_rate_hz`` stated beside a time
+column is compared with the column's rate over its first rows (within 2 %), and every row of the
+whole column must lie within half a sample plus its printed precision of row 0 plus ``i / rate``
+(:class:`_StatedRateTime`): rows lost or repeated, or a drifting clock, anywhere in the file.
 """
 
 from __future__ import annotations
@@ -135,6 +138,7 @@ class CsvSource(MappedFileSource):
         self._quantum_s = 0.0  # the time column's printed precision, when it decides the rate (else 0)
         self._quantum_rows = 1  # the rows the rate was fitted over, then
         self._float_s = 0.0  # what float64 resolves of the time column's values (s), when the rate is taken from it
+        self._stated_slack_s = 0.0  # the time column's printed precision (s), when a rate is stated beside it
         self.time_notes: list[str] = []  # how the rate was taken from the time column, said at import
         sampled_roles = self.map.analog_channels or self.map.sampled
         if sampled_roles:
@@ -183,8 +187,14 @@ class CsvSource(MappedFileSource):
             if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
                 raise SourceError(f"mapping: csv.sample_rate_hz = {fs!r}; it must be a number > 0 Hz")
             if self.time_column is not None:
-                t = self._head_time()
+                printed = self._head_time(as_printed=True)
+                t = printed * self.time_scale
                 self.t_first_s = float(t[0]) if t.size else 0.0
+                # how far a row may lie from row 0 + i / fs over the whole file (_StatedRateTime):
+                # half a sample, plus the column's printed precision and what float64 resolves there
+                if printed.size:
+                    self._stated_slack_s = (time_quantum(printed) + float(np.spacing(np.max(np.abs(printed))))) \
+                        * self.time_scale
                 # the column's own rate: its mean step over these rows (right for a column printed coarsely)
                 # or its median step (right across a gap), whichever is nearer the stated rate
                 own_steps = [float(t[-1] - t[0]) / (t.size - 1), float(np.median(np.diff(t)))] if t.size > 2 else []
@@ -345,8 +355,9 @@ class CsvSource(MappedFileSource):
         if self.time_column is not None:
             names.append(self.time_column)
         analog = _AnalogBlocks(self, self._fs)
-        check = _UniformTime(self, self._fs) if (self.time_column is not None
-                                                 and "sample_rate_hz" not in m.csv) else None
+        check: _UniformTime | _StatedRateTime | None = None
+        if self.time_column is not None:
+            check = _StatedRateTime(self, self._fs) if "sample_rate_hz" in m.csv else _UniformTime(self, self._fs)
         rows = 0
         for first_line, d in self.table.chunks(names):
             n = next(iter(d.values())).shape[0]
@@ -460,6 +471,47 @@ class _UniformTime:
         self.rows += t_s.size
         if t_s.size:
             self.prev = float(t_s[-1])
+
+
+class _StatedRateTime:
+    """Checks, across blocks, that the rows of the time column lie within half a sample (plus the
+    column's printed precision) of row 0 plus ``i / fs`` at the stated ``[csv] sample_rate_hz``:
+    rows lost or repeated anywhere in the file, or a clock that drifts from the stated rate, are
+    refused naming the first line off (the stated rate is compared with the column's own only
+    over its first rows, :meth:`CsvSource._sample_rate`). A single row off between rows on the
+    line is a time stamp printed wrong, not a sample lost (the samples are those of the stated
+    rate) and passes; two rows off in a row do not."""
+
+    def __init__(self, src: CsvSource, fs: float) -> None:
+        self.src, self.fs = src, fs
+        self.tol_s = 0.5 / fs + src._stated_slack_s
+        self.rows = 0
+        self.pending: tuple | None = None  # (line, time, row) of the previous block's last row, when off
+
+    def feed(self, t_s: np.ndarray, first_line: int) -> None:
+        if not t_s.size:
+            return
+        i = self.rows + np.arange(t_s.size, dtype=np.float64)
+        off = ~(np.abs(t_s - i / self.fs) <= self.tol_s)  # a NaN time is off too
+        if self.pending is not None and off[0]:
+            self._refuse(*self.pending)
+        two = np.flatnonzero(off[:-1] & off[1:])
+        if two.size:
+            j = int(two[0])
+            self._refuse(first_line + j, float(t_s[j]), int(i[j]))
+        self.pending = (first_line + t_s.size - 1, float(t_s[-1]), int(i[-1])) if off[-1] else None
+        self.rows += t_s.size
+
+    def _refuse(self, line: int, t_s: float, row: int) -> None:
+        dev = t_s - row / self.fs
+        own = f" (the column's mean rate up to there: {row / t_s:.9g} Hz)" if row and t_s > 0 else ""
+        unit = self.src.map.csv.get("time_unit", "s")
+        raise SourceError(f"{self.src.path}: line {line}: time column {self.src.time_column!r} reads {t_s:.9g} s "
+                          f"after row 0, {dev:+.3g} s ({dev * self.fs:+.3g} samples) off row {row} / {self.fs:.9g} "
+                          f"Hz (csv.sample_rate_hz, time_unit = \"{unit}\"), the row after it too{own}: "
+                          "more than half a sample (plus the column's printed precision), so rows are lost or "
+                          "repeated there, or the clock does not run at the stated rate; correct the file there, "
+                          "or leave out sample_rate_hz to take the rate from the time column")
 
 
 class _AnalogBlocks:

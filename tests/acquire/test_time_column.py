@@ -223,3 +223,39 @@ def test_a_unix_epoch_time_column(tmp_path):
     m = tmp_path / "stated.toml"
     m.write_text(_map(tmp_path / "m.toml").read_text().replace("[analog", f"sample_rate_hz = {FS}\n[analog"))
     assert sum(len(b) for b in CsvSource(p72, m).blocks()) == 20_000
+
+
+@pytest.mark.parametrize("fs, decimals", [(100e3, 6), (72e3, 6), (44.1e3, 7)])
+def test_a_stated_rate_is_checked_against_the_whole_time_column(tmp_path, fs, decimals):
+    """``sample_rate_hz`` beside a time column: the column was compared with it over its first
+    100 001 rows only, so 10 rows lost at row 120 000, or the clock 1e-3 slower after it, imported
+    at the stated rate without a word (the pressure then lies 10 samples, or 0.1 % of the time,
+    off the time column's). Every row is now checked to within half a sample plus its printed
+    precision, naming the first line that departs; a column that only rounds its times, and a
+    single time stamp printed wrong, pass."""
+    n, k = 140_000, 120_000
+    i = np.arange(n, dtype=np.float64)
+    m = tmp_path / "m.toml"
+    m.write_text(_map(tmp_path / "m0.toml").read_text().replace("[analog", f"sample_rate_hz = {fs!r}\n[analog"))
+    ok = i / fs
+    src = CsvSource(_pressure_file(tmp_path / "ok.csv", [f"{x:.{decimals}f}" for x in ok]), m)
+    assert sum(len(b) for b in src.blocks()) == n
+    one = [f"{x:.{decimals}f}" for x in ok]
+    one[k] = one[k - 1]  # one time stamp printed wrong, the samples uniform
+    assert sum(len(b) for b in CsvSource(_pressure_file(tmp_path / "one.csv", one), m).blocks()) == n
+    lost = ok.copy()
+    lost[k:] += 10 / fs
+    with pytest.raises(SourceError, match=rf"lost\.csv: line {k + 2}: time column 'Time \[s\]' reads .*\(\+10 "
+                                          rf"samples\) off row {k} / {fs:.9g} Hz \(csv\.sample_rate_hz.*rows are "
+                                          r"lost or repeated there.*leave out sample_rate_hz"):
+        list(CsvSource(_pressure_file(tmp_path / "lost.csv", [f"{x:.{decimals}f}" for x in lost]), m).blocks())
+    slow = ok.copy()
+    slow[k:] = ok[k] + (i[k:] - k) / (fs * (1 - 1e-3))
+    q = time_quantum(np.array([float(x) for x in one[:100_001]]))  # the printed precision (100 kHz: the step)
+    # the rows between which the clock's lag passes half a sample plus the precision, printed rounding either way
+    first, last = (k + (0.5 / fs + q + r * q / 2) / (1e-3 / fs) for r in (-1, 1))
+    with pytest.raises(SourceError, match=r"slow\.csv: line (\d+): .*the clock does not run at the stated rate") as e:
+        list(CsvSource(_pressure_file(tmp_path / "slow.csv", [f"{x:.{decimals}f}" for x in slow]), m).blocks())
+    line = int(str(e.value).split("line ")[1].split(":")[0])
+    print(f"{fs:g} Hz: the slow clock refused at row {line - 2}, expected from {first:.0f} to {last:.0f}")
+    assert first - 2 <= line - 2 <= last + 2
