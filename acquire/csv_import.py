@@ -146,6 +146,7 @@ class CsvSource(MappedFileSource):
         elif self.time_column is not None:
             head = self._head_time()
             self.t_first_s = float(head[0]) if head.size else 0.0
+        self._exact_time = self._exact_time_origin() if self.map.edges else None
         self.duration_s = None
         self._whole: dict[str, np.ndarray] | None = None  # the counter and sampled columns, once read
         self._sampled_notes: list[str] = []
@@ -171,15 +172,31 @@ class CsvSource(MappedFileSource):
         table.index(self.time_column, "csv.time_column")
         return table
 
-    def _head_time(self, *, as_printed: bool = False) -> np.ndarray:
+    def _head_time(self, *, as_printed: bool = False, minus: int | None = None) -> np.ndarray:
+        """The time column's first :data:`RATE_ROWS` values, in s (``as_printed``: in its unit);
+        ``minus``: minus that whole number, exactly (:meth:`TextTable.chunks` ``offsets``)."""
         got, n = [], 0
-        for _, d in self.table.chunks([self.time_column]):
+        offsets = {self.time_column: minus} if minus is not None else None
+        for _, d in self.table.chunks([self.time_column], offsets=offsets):
             got.append(d[self.time_column])
             n += got[-1].shape[0]
             if n >= RATE_ROWS:
                 break
         t = np.concatenate(got)[:RATE_ROWS] if got else np.zeros(0)
         return t if as_printed else t * self.time_scale
+
+    def _exact_time_origin(self) -> tuple[int, float] | None:
+        """``(whole, first)`` for reading the edge lists' times exactly: a whole number near the
+        time column's first value (in its unit), taken off the printed digits before they become
+        floats (:meth:`TextTable.chunks` ``offsets``), and that first value minus it. None where
+        float64 resolves the column's values to 0.1 ns anyway (times under 4.5e5 s, about 5 days)."""
+        assert self.t_first_s is not None and self.time_column is not None  # the edge lists need them
+        printed_first = self.t_first_s / self.time_scale
+        if float(np.spacing(abs(printed_first))) * self.time_scale <= 1e-10:
+            return None
+        whole = math.floor(printed_first)
+        head = next(iter(self.table.chunks([self.time_column], offsets={self.time_column: whole})), None)
+        return whole, float(head[1][self.time_column][0]) if head is not None else 0.0
 
     def _sample_rate(self) -> float:
         fs = self.map.csv.get("sample_rate_hz")
@@ -251,6 +268,8 @@ class CsvSource(MappedFileSource):
             raise SourceError(f"{self.path}: line {self.table.header_lines + 2}: time column {self.time_column!r} "
                               f"steps by {dt[0]:.9g} s, its usual step is {step:.9g} s: the samples are not uniform; "
                               f"{_STATE_RATE}")
+        if q_float > 1e-10:  # the rate from the printed digits, not from their float64 rounding
+            t = self._head_time(minus=math.floor(printed[0])) * self.time_scale
         if not quantised:
             return k / float(t[k] - t[0])
         i = np.arange(k + 1, dtype=np.float64) - k / 2
@@ -694,14 +713,20 @@ def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str)
     times, levels = [], []
     prev: bool | None = None
     rows = 0
-    for _, d in table.chunks([column, src.time_column]):
+    # a time column of large values (a Unix time, 1.7e9 s: float64 steps of 2.4e-7 s) is read as its
+    # value minus a whole number near its first, exactly (CsvSource._exact_time_origin)
+    offsets = {src.time_column: src._exact_time[0]} if src._exact_time is not None else None
+    t_first_s = src.t_first_s or 0.0
+    for _, d in table.chunks([column, src.time_column], offsets=offsets):
         high = d[column] >= 0.5
         if not high.size:
             continue
         rows += high.size
         before = np.concatenate([[high[0] if prev is None else prev], high[:-1]])
         change = high != before
-        times.append(d[src.time_column][change] * src.time_scale - src.t_first_s)
+        t = d[src.time_column][change]
+        times.append((t - src._exact_time[1]) * src.time_scale if src._exact_time is not None
+                     else t * src.time_scale - t_first_s)
         levels.append(high[change])
         prev = bool(high[-1])
     if rows == 0:

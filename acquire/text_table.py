@@ -18,7 +18,7 @@ import io
 import itertools
 import re
 import warnings
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ import numpy as np
 from ..number_format import NUMBER, parse_number
 from .sources import SourceError
 
-__all__ = ["TextTable", "TEXT_SUFFIXES", "DELIMITERS", "NUMBER", "parse_number", "mapping_chunk_bytes"]
+__all__ = ["TextTable", "TEXT_SUFFIXES", "DELIMITERS", "NUMBER", "parse_number", "mapping_chunk_bytes", "minus_whole"]
 
 #: The suffixes of the text tables crankpress imports (``import x.csv --map ...``).
 TEXT_SUFFIXES = (".csv", ".tsv", ".txt")
@@ -52,6 +52,35 @@ def mapping_chunk_bytes(value: object) -> int:
 
 _INK = np.ones(256, dtype=bool)  # byte -> not whitespace
 _INK[[ord(c) for c in " \t\r\n\v\f"]] = False
+
+
+def minus_whole(cells: Sequence[str], values: np.ndarray, offset: int) -> np.ndarray:
+    """``value - offset`` of each printed number in ``cells`` (``values``: the same, read as float64),
+    exact to float64 at the difference: the whole part is taken off as an integer before the
+    fraction becomes a float, so ``"1700000000.000012500" - 1700000000`` is 1.25e-5, not the
+    1.2636e-5 of float64's 2.4e-7 s steps at 1.7e9. A cell in another spelling (an exponent,
+    ``nan``) is ``values - offset`` in float64.
+
+    >>> float(minus_whole(["1700000000.000012500"], np.array([1700000000.0000125]), 1700000000)[0])
+    1.25e-05
+    """
+    out = np.asarray(values, dtype=np.float64) - float(offset)
+    if not len(cells):
+        return out
+    a = np.char.strip(np.char.strip(np.array(cells)), '"')
+    parts = np.char.partition(a, ".")
+    head, frac = parts[:, 0], parts[:, 2]
+    neg = np.char.startswith(head, "-")
+    digits = np.char.lstrip(head, "+-")
+    plain = (np.char.str_len(head) - np.char.str_len(digits) <= 1) & np.char.isdigit(digits) & (
+        np.char.str_len(digits) <= 15) & (np.char.isdigit(frac) | (frac == ""))
+    if plain.any():
+        whole = np.where(plain, digits, "0").astype(np.int64)
+        fraction = np.char.add("0.", np.where(plain, frac, "")).astype(np.float64)
+        sign = np.where(neg, -1, 1)
+        exact = (sign * whole - offset).astype(np.float64) + sign * fraction
+        out[plain] = exact[plain]
+    return out
 
 
 def _open(path: Path) -> io.TextIOWrapper:
@@ -157,7 +186,8 @@ class TextTable:
             raise SourceError(f"{self.path}: mapped column {name!r} ({where}) is not in the file; name one of its "
                               f"columns: {', '.join(repr(c) for c in self.columns)}") from None
 
-    def chunks(self, names: Sequence[str], *, allow_empty: Collection[str] = ()) -> Iterator[tuple[int, dict]]:
+    def chunks(self, names: Sequence[str], *, allow_empty: Collection[str] = (),
+               offsets: Mapping[str, int] | None = None) -> Iterator[tuple[int, dict]]:
         """Yield ``(first line number, {name: float64 array})`` per block of whole lines
         (about ``chunk_bytes`` of text each).
 
@@ -168,9 +198,14 @@ class TextTable:
         allow_empty : iterable of str
             Columns whose empty cells are read as NaN (e.g. counter columns that end
             before the others); an empty cell elsewhere is an error.
+        offsets : mapping of str to int, optional
+            Columns read as their value minus that whole number, taken off the printed digits
+            before they become a float (:func:`minus_whole`): a Unix time of 1.7e9 s printed to
+            1 ns keeps its nanoseconds, which float64 resolves only to 2.4e-7 s at that value.
         """
         names = list(dict.fromkeys(names))
         cols = [self.index(n, "csv") for n in names]
+        exact = {names.index(n): int(off) for n, off in (offsets or {}).items() if n in names}
         empty_ok = {self.columns.index(n) for n in allow_empty if n in self.columns}
         line_no = self.header_lines  # lines before the first data line
         with _open(self.path) as f:
@@ -193,6 +228,8 @@ class TextTable:
                 first = line_no + 1
                 line_no += text.count("\n") + (0 if text.endswith("\n") else 1)
                 data = self._parse(text, cols, first, empty_ok)
+                if exact and data.shape[0]:
+                    data = self._exact(text, data, cols, exact)
                 if data.shape[0]:
                     yield first, {n: data[:, i] for i, n in enumerate(names)}
                 if not block:
@@ -238,6 +275,25 @@ class TextTable:
                               dtype=np.float64, quotechar='"' if self.delimiter else None, comments=None)
         except ValueError:  # an empty cell or a bad value: find it (or read the allowed empty cells)
             return self._parse_slowly(text.split("\n")[:n_lines], cols, first, empty_ok, cut=cut)
+
+    def _exact(self, text: str, data: np.ndarray, cols: list, exact: dict) -> np.ndarray:
+        """``data`` with the columns ``exact`` names (index in ``cols`` -> whole number) read again
+        from the text of its rows as their value minus that number (:func:`minus_whole`)."""
+        if self.decimal == ",":
+            text = text.replace(",", ".")
+        lines = [line for line in text.split("\n") if line.strip()]
+        assert len(lines) == data.shape[0]  # every path of _parse reads one row per line that is not blank
+        data = data.copy()
+        for k, off in exact.items():
+            c = cols[k]
+            if self.delimiter is None:
+                cells = [line.split()[c] for line in lines]
+            elif '"' in text:
+                cells = [self._split(line)[c] for line in lines]
+            else:
+                cells = [line.split(self.delimiter)[c] for line in lines]
+            data[:, k] = minus_whole(cells, data[:, k], off)
+        return data
 
     def _widths(self, text: str, n_lines: int, quoted: bool) -> np.ndarray:
         """Fields on each line of ``text`` (0 for a blank line): counted on its bytes by numpy, or

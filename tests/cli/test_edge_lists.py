@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 from helpers.edge_lists import (
+    exact_stamps,
     half_moon_edges,
     truth_arrays,
     wheel_edges,
@@ -317,3 +318,48 @@ def test_a_sampled_cam_fixes_the_phase(truth, tmp_path):
     assert main(["process", str(raw), "-o", str(tmp_path / "hall_p.mcap"), "-q"]) == 0
     mean_rel, _, angle_err = _kinematics_vs_truth(tmp_path / "hall_p.mcap", truth)
     assert abs(mean_rel) < 5e-4 and angle_err < 0.5  # edges to within a sample (5 us: 0.08 deg)
+
+
+@pytest.mark.parametrize("pattern, rpm, first_tooth_deg", [("60-2", 2600.0, 81.0), ("36-2-1", 6000.0, 40.0)])
+def test_a_unix_time_column_is_read_to_its_printed_nanoseconds(tmp_path, pattern, rpm, first_tooth_deg):
+    """An edge list and the pressure rows stamped with a Unix time (1.7e9 s, printed to 1 ns):
+    float64 resolves only 2.4e-7 s there, and every edge time (and the rate of the rows) was
+    rounded to it: at 6000 rpm on a 36-2-1 wheel the crank speed's RMS error against the truth
+    grew from 3.1e-5 to 2.6e-4 and the angle of Pmax moved up to 0.005 deg. The column is now
+    read as its value minus a whole number of seconds, exactly: the edges to a tick of the
+    80 MHz timer, the rate exact, the processed cycles the same as with times from 0."""
+    cfg = CFG.replace(engine={"n_cylinders": 3, "firing_tdc_deg": (0.0, 240.0, 480.0)}, adc={"sample_rate_hz": 25e3})
+    blocks = list(SimTestBed(cfg, speed_rpm=rpm, load_nm=20.0, cycles=8, seed=11).blocks())
+    truth = truth_arrays(blocks)
+    rise, fall = wheel_edges(truth, ToothWheelConfig(pattern=pattern, first_tooth_deg=first_tooth_deg))
+    adc = [b for b in blocks if isinstance(b, AnalogBlock)]
+    codes, chans, fs = np.concatenate([b.codes for b in adc]), adc[0].channels, adc[0].sample_rate_hz
+    v = codes * np.array([c.volts_per_code for c in chans])
+    engine = ENGINE_TOML.replace("cylinders = 4", "cylinders = 3").replace("[1, 3, 4, 2]", "[1, 2, 3]").replace(
+        "81.0", str(first_tooth_deg))
+    cycles = {}
+    for epoch in (None, 1_700_000_123):
+        d = tmp_path / str(epoch)
+        d.mkdir()
+        stamps = exact_stamps(np.arange(v.shape[0]) / fs, epoch or 0)
+        with open(d / "p.csv", "w") as f:
+            f.write("Time [s]," + ",".join(c.name for c in chans) + "\n")
+            f.writelines(f"{t}," + ",".join(f"{x:.6f}" for x in row) + "\n" for t, row in zip(stamps, v))
+        write_logic_csv(d / "la.csv", {"crank": (rise, fall)}, epoch_s=epoch)
+        m = '[csv]\ntime_column = "Time [s]"\n[edges.crank]\nfile = "la.csv"\ncolumn = "crank"\n'
+        for c in chans:
+            m += (f'[analog.channels.{c.name}]\ncolumn = "{c.name}"\nunit = "{c.unit}"\nunit_per_volt = '
+                  f"{c.unit_per_volt!r}\nunit_offset = {c.unit_offset!r}\n")
+        (d / "m.toml").write_text(m + engine)
+        src = CsvSource(d / "p.csv", d / "m.toml")
+        got = np.concatenate([b.ticks for b in src.blocks() if isinstance(b, ToothBlock)]) / 80e6
+        err = np.abs(got - rise)
+        print(f"{pattern} at {rpm:g} rpm, epoch {epoch}: edges within {err.max() * 1e9:.1f} ns of the truth, "
+              f"rate {src._fs!r} Hz")
+        assert got.shape == rise.shape and err.max() <= 1 / 80e6 + 1.5e-9  # a timer tick and the printed ns
+        assert src._fs == fs
+        assert main(["import", str(d / "p.csv"), "--map", str(d / "m.toml"), "-o", str(d / "i.mcap"), "-q"]) == 0
+        assert main(["process", str(d / "i.mcap"), "-o", str(d / "o.mcap"), "-q"]) == 0
+        cycles[epoch] = [(c.cylinder, c.pmax_bar, c.theta_pmax_deg) for c in open_recording(d / "o.mcap").blocks(
+            "/derived/cycles")]
+    assert len(cycles[None]) > 12 and cycles[1_700_000_123] == cycles[None]

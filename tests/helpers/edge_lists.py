@@ -61,9 +61,17 @@ def with_double_edges(rising, falling, *, every=50, width_s=3e-6):
             int(at.size))
 
 
-def write_logic_csv(path, channels, *, t0_s=0.0):
+def exact_stamps(t_s, epoch_s: int) -> list:
+    """``epoch_s + t_s`` printed to 1 ns, exactly (integer seconds and nanoseconds: no float64
+    rounding at a Unix time of 1.7e9 s)."""
+    ns = np.rint(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
+    return [f"{epoch_s + int(n) // 10**9}.{int(n) % 10**9:09d}" for n in ns]
+
+
+def write_logic_csv(path, channels, *, t0_s=0.0, epoch_s=None):
     """A logic analyser's export: a row at every change of any channel, its time and the 0/1
-    level of every channel. ``channels``: name -> (rising times, falling times); each starts low."""
+    level of every channel. ``channels``: name -> (rising times, falling times); each starts low.
+    ``epoch_s``: the times printed as a Unix time, that many whole seconds on (:func:`exact_stamps`)."""
     names = list(channels)
     ev_t, ev_c, ev_l = [], [], []
     for c, name in enumerate(names):
@@ -81,5 +89,6 @@ def write_logic_csv(path, channels, *, t0_s=0.0):
     times = np.concatenate([[t0_s], t])
     with open(path, "w") as fh:
         fh.write("Time [s]," + ",".join(names) + "\n")
-        fh.writelines(f"{x:.9f}," + ",".join(str(v) for v in row) + "\n" for x, row in zip(times, level))
+        stamps = [f"{x:.9f}" for x in times] if epoch_s is None else exact_stamps(times, epoch_s)
+        fh.writelines(f"{x}," + ",".join(str(v) for v in row) + "\n" for x, row in zip(stamps, level))
     return path
