@@ -47,7 +47,7 @@ import math
 import re
 import sys
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +95,7 @@ ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
 ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
-_COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks"}
+_COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks", "glitch_us"}
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step", "values"}
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
@@ -247,7 +247,8 @@ def mapping_engine(data: dict, path: str | Path) -> EngineDescription | None:
 def load_map(path: str | Path) -> ImportMap:
     """Read and validate a mapping TOML file (errors name the offending table/key)."""
     try:
-        text = open(path, encoding="utf-8").read()
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"mapping {path}: {exc}") from exc
     try:
@@ -277,6 +278,8 @@ def load_map(path: str | Path) -> ImportMap:
         check_keys(f"counters.{role}", t, _COUNTER_KEYS)
         if t.get("kind", "edge_timestamp") not in ("edge_timestamp", "period"):
             raise SourceError(f"mapping: counters.{role}.kind must be edge_timestamp or period")
+        if "glitch_us" in t:
+            _number(f"counters.{role}", t, "glitch_us", -1e-300, math.inf, "a width >= 0 us (0: no glitch filter)")
         m.counters[role] = t
     analog = dict(data.get("analog", {}))
     chans = analog.pop("channels", {})
@@ -535,7 +538,16 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     )
 
     out: list[CounterBlock | AnalogBlock | ToothBlock | Marker] = []
-    trains = place_counters(m, read, origin=origin).trains
+    trains = []
+    for tr in place_counters(m, read, origin=origin).trains:
+        g = counter_glitches(tr, m.counters[tr.role])
+        trains.append(g.train)
+        where, topic = f"counters.{tr.role}", f"/raw/encoder/{tr.role}"
+        out.extend(Marker(float(x), "glitch", f"{where}: edges within {g.glitch_us:g} us of the one before dropped",
+                          topic, {"glitch_us": f"{g.glitch_us:g}"}) for x in g.glitch_s)
+        out.extend(double_edge_markers(g.close_s, where, topic))
+        if notes is not None and g.note:
+            notes.append(g.note)
     for tr in trains:
         if tr.role == "rev":
             check_speed(tr.t_s, 1, f"{origin}: counters.rev")
@@ -619,6 +631,60 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
                 out.append(counter_block(edges[a:b], channel=name, timebase_hz=timer, first_edge=a))
     out.sort(key=lambda blk: blk.time_s)
     return out
+
+
+@dataclass(frozen=True)
+class CounterGlitches:
+    """A counter train with its glitches dropped (:func:`counter_glitches`)."""
+
+    train: PlacedTrain
+    glitch_us: float
+    glitch_s: np.ndarray  # the kept edge that opens each burst of edges dropped, s
+    close_s: np.ndarray  # without glitch_us: the edges close after the one before, kept (double edges?), s
+    note: str  # what the import says (empty: nothing to say)
+
+    @property
+    def metadata(self) -> dict:
+        """``glitches_dropped`` (with ``glitch_us``) or ``close_edges`` for ``sensors.counters.<role>``."""
+        if self.glitch_us > 0:
+            return {"glitches_dropped": int(self.glitch_s.size)}
+        return {"close_edges": int(self.close_s.size)}
+
+
+def counter_glitches(tr: PlacedTrain, table: dict) -> CounterGlitches:
+    """The edges of counter train ``tr`` without its glitches, as for an encoder edge list: with
+    ``glitch_us`` in its mapping ``table`` an edge latched less than that after the one before (a
+    bounce, a double edge a few ticks after the real one) is dropped, and a burst of them keeps its
+    first edge, counted (a period train's periods are added up across the edges dropped). Without
+    it the edges that follow the one before within ``GLITCH_FRACTION`` of the median period are kept
+    and counted (:func:`~crankpress.acquire.sampled_edges.close_edges`), each excluding its
+    revolution in processing."""
+    from .sampled_edges import close_edges
+
+    where = f"counters.{tr.role}"
+    width_us = float(table.get("glitch_us", 0.0))
+    if width_us <= 0:
+        close, note = close_edges(tr.t_s, where)
+        return CounterGlitches(tr, width_us, np.zeros(0), close, note)
+    t = tr.t_s
+    start = np.concatenate([[True], np.diff(t) >= width_us * 1e-6]) if t.size else np.zeros(0, bool)
+    starts = np.flatnonzero(start)
+    size = np.diff(np.concatenate([starts, [t.size]]))
+    ticks = tr.ticks
+    if tr.kind == CounterKind.PERIOD:  # the period into each kept edge: the sum of those since the last kept
+        cum = np.cumsum(ticks.astype(np.int64))[starts]
+        ticks = np.diff(np.concatenate([[0], cum]))
+        if ticks.size and int(ticks.max()) >= 1 << tr.bits:
+            raise SourceError(f"{where}: glitch_us = {width_us:g} joins periods into one of {int(ticks.max())} "
+                              f"ticks, more than a {tr.bits}-bit counter holds; check glitch_us")
+        ticks = ticks.astype(np.uint32)
+    else:
+        ticks = ticks[starts]
+    kept = replace(tr, ticks=ticks, t_s=t[starts])
+    dropped = int(t.size - starts.size)
+    note = (f"{where}: {dropped} edges dropped in {int((size > 1).sum())} glitches (edges latched within glitch_us "
+            f"= {width_us:g} us of the one before)")
+    return CounterGlitches(kept, width_us, t[starts[size > 1]], np.zeros(0), note)
 
 
 @dataclass(frozen=True)
@@ -784,9 +850,13 @@ def sampled_encoder_metadata(m: ImportMap) -> dict:
 
 def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file") -> dict:
     """The ``sensors.counters`` metadata of an import: each train's mapping table, with the
-    resolved ``trigger_ticks`` and period trains' ``first_edge_ticks`` (see :func:`place_counters`)."""
+    resolved ``trigger_ticks`` and period trains' ``first_edge_ticks`` (see :func:`place_counters`)
+    and its glitches dropped or close edges kept (:func:`counter_glitches`)."""
     out = {r: dict(t) for r, t in m.counters.items()}
-    for key, value in place_counters(m, read, origin=origin).metadata.items():
+    placement = place_counters(m, read, origin=origin)
+    for tr in placement.trains:
+        out[tr.role].update(counter_glitches(tr, m.counters[tr.role]).metadata)
+    for key, value in placement.metadata.items():
         if isinstance(value, dict):
             out.setdefault(key, {}).update(value)
         else:

@@ -149,8 +149,9 @@ class TextTable:
             if n != len(self.columns):
                 raise SourceError(f"{self.path}: line {skip_rows + 1} has {n} fields, but csv.columns names "
                                   f"{len(self.columns)}; name one column per field")
-        if len(set(self.columns)) != len(self.columns):
-            dup = sorted({c for c in self.columns if self.columns.count(c) > 1})
+        named = [c for c in self.columns if c != ""]  # unnamed columns (trailing delimiters) cannot be mapped
+        if len(set(named)) != len(named):
+            dup = sorted({c for c in named if named.count(c) > 1})
             raise SourceError(f"{self.path}: column name(s) {', '.join(map(repr, dup))} appear more than once")
 
     @property
@@ -250,6 +251,8 @@ class TextTable:
         n_cols = len(self.columns)
         quoted = self.delimiter is not None and '"' in text
         widths = self._widths(text, n_lines, quoted)
+        if not widths.any():  # blank lines only (after a header): no rows, and nothing for numpy to warn about
+            return np.zeros((0, len(cols)))
         wrong = np.flatnonzero((widths != 0) & (widths != n_cols))
         cut = not text.endswith("\n")  # the file's last line, without its line end (a block ends with one)
         if wrong.size:

@@ -55,6 +55,9 @@ EXCLUSION_ADVICE = {
 ENCODER_EDGE_LIST_ADVICE = ("for an encoder edge list, state glitch_us in its [edges.<name>] table (without it "
                             "double edges are kept, one mark too many: the import counts them, "
                             "csv.edges.<name>.close_edges)")
+COUNTER_GLITCH_ADVICE = ("for imported counter trains, state glitch_us in [counters.<rev|deg>] (without it "
+                         "double edges are kept, one mark too many: the import counts them, "
+                         "sensors.counters.<role>.close_edges)")
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
@@ -135,10 +138,13 @@ def no_usable_result(s: ProcessSummary) -> str | None:
 
 def exclusion_advice(info: RecordingInfo) -> str:
     """What to change when revolutions of ``info``'s recording are excluded (empty for an encoder
-    of counters or sampled signals)."""
+    of sampled signals, or of counters without double edges counted at import)."""
     if info.kind is RecordingKind.ENCODER:
         edges = ((info.metadata.get("csv") or {}).get("edges") or {}).values()
-        return ENCODER_EDGE_LIST_ADVICE if any(e.get("kind") == "encoder" for e in edges) else ""
+        if any(e.get("kind") == "encoder" for e in edges):
+            return ENCODER_EDGE_LIST_ADVICE
+        counters = ((info.metadata.get("sensors") or {}).get("counters") or {}).values()
+        return COUNTER_GLITCH_ADVICE if any(isinstance(c, dict) and c.get("close_edges") for c in counters) else ""
     return EXCLUSION_ADVICE.get(info.kind, "") if info.kind is not None else ""
 
 
@@ -292,6 +298,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     runs = raw_runs(rec, raw, overlap=overlap)
     blocks = track_data(runs, bar, every_s=0.5)
+    from ..wording import plural
+    from .phase import FiringTdcError
     from .tdc import PressureSample, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
@@ -302,6 +310,13 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {})},
                       overlap=overlap)
+    except FiringTdcError as exc:  # holes from excluded revolutions: say what to change for this source
+        if not summary.advice or "hole-free" not in str(exc):
+            raise
+        seen = (f"{plural(len(summary.excluded_revolutions), 'revolution')} excluded, e.g. "
+                f"{summary.excluded_revolutions[0]}" if summary.excluded_revolutions else
+                "if revolutions are excluded there")
+        raise FiringTdcError(f"{exc}; {seen}: {summary.advice}") from None
     finally:
         bar.close()
         close_runs = getattr(runs, "close", None)

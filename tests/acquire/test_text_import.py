@@ -599,3 +599,134 @@ def test_a_capture_starting_mid_cycle_is_placed_by_its_trigger_ticks(sim, tmp_pa
     for m, r in pairs:
         assert m.firing_tdc_deg % 720.0 == r.firing_tdc_deg % 720.0
         assert m.pmax_bar == pytest.approx(r.pmax_bar, rel=2e-3) and abs(m.theta_pmax_deg - r.theta_pmax_deg) < 0.05
+
+
+def _with_bounces(ticks, every, width_ticks):
+    """``ticks`` (uint32, wrapping) with a second edge ``width_ticks`` after every ``every``-th one."""
+    t = ticks.astype(np.int64)
+    at = np.arange(every - 1, t.size, every)
+    out = np.insert(t, at + 1, np.mod(t[at] + width_ticks, 2**32))
+    return out, at.size
+
+
+@pytest.mark.parametrize("kind", ["edge_timestamp", "period"])
+def test_double_edges_of_counter_ticks_are_dropped_or_counted(sim, tmp_path, kind):
+    """Counter ticks exported as columns (80 MHz, wrapping past 2**32) with a bounce 3 us (240
+    ticks) after every 500th 360 ppr mark and every 3rd index edge: the import took them without
+    a word (glitch_us was an unknown key of [counters.*]) and process excluded 13 of 16
+    revolutions saying only "361 marks instead of 360". Now, as for an encoder edge list, without
+    glitch_us they are kept and counted (note, sensors.counters.<role>.close_edges, a double_edge
+    marker each, process names glitch_us); with it they are dropped and counted, and the ticks
+    (or periods) are the clean train's, bit for bit."""
+    from crankpress.process.offline import COUNTER_GLITCH_ADVICE, exclusion_advice
+    from crankpress.recording.info import RecordingInfo
+
+    _, rec = sim
+    clean = {r: _ticks(rec, r).astype(np.int64) for r in ("rev", "deg")}
+    trigger = int(clean["rev"][0]) - 1000  # the period trains open 1000 ticks before the first index edge
+    cols, added = {}, {}
+    for role, every in (("rev", 3), ("deg", 500)):
+        ticks, added[role] = _with_bounces(clean[role], every, 240)
+        cols[role] = ticks if kind == "edge_timestamp" else np.diff(np.concatenate([[trigger], ticks])) % 2**32
+    assert added["deg"] == 11 and added["rev"] >= 4
+    n = max(c.size for c in cols.values())
+    pad = [np.concatenate([c.astype(float), np.full(n - c.size, np.nan)]) for c in cols.values()]
+    p = _write(tmp_path / "ticks.csv", ["rev ticks", "deg ticks"], pad, ",", fmt="%.0f")
+    first = "first_edge_ticks = 0\n" if kind == "period" else ""
+    for glitch in ("", "glitch_us = 10\n"):
+        (tmp_path / "m.toml").write_text(
+            f'[counters.rev]\ncolumn = "rev ticks"\ntimebase_hz = 80e6\nkind = "{kind}"\n{first}{glitch}'
+            f'[counters.deg]\ncolumn = "deg ticks"\ntimebase_hz = 80e6\nkind = "{kind}"\n{first}{glitch}')
+        src = CsvSource(p, tmp_path / "m.toml")
+        blocks = list(src.blocks())
+        meta = src.metadata()["sensors"]["counters"]
+        for role in ("rev", "deg"):
+            got = _cat([b for b in blocks if getattr(b, "channel", "") == role], "ticks").astype(np.int64)
+            marks = [b for b in blocks if isinstance(b, Marker) and b.topic == f"/raw/encoder/{role}"]
+            if not glitch:
+                assert meta[role]["close_edges"] == added[role] == len(marks)
+                assert all(m.kind == "double_edge" for m in marks)
+                assert got.size == cols[role].size  # kept
+                note = next(x for x in src.notes() if x.startswith(f"counters.{role}: "))
+                assert f"{added[role]} edges follow the one before within 0.2 of the median period" in note
+                assert "closest 3 us after" in note and f"in [counters.{role}] to drop them" in note
+            else:
+                assert meta[role]["glitches_dropped"] == added[role] == len(marks)
+                assert all(m.kind == "glitch" for m in marks)
+                want = clean[role] if kind == "edge_timestamp" else np.diff(
+                    np.concatenate([[trigger], clean[role]])) % 2**32
+                assert np.array_equal(got, want)  # the clean train, across the wrap
+                said = f"counters.{role}: {added[role]} edges dropped in {added[role]} glitches"
+                assert said in " ".join(src.notes())
+        out = tmp_path / f"c{bool(glitch):d}.mcap"
+        assert main(["import", str(p), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+        advice = exclusion_advice(RecordingInfo.from_recording(open_recording(out)))
+        assert advice == ("" if glitch else COUNTER_GLITCH_ADVICE)
+
+
+@pytest.mark.slow
+def test_counter_double_edges_beside_pressure_process_as_the_original_with_glitch_us(sim, tmp_path, capsys):
+    """The pressure volts and the counters with a bounce 2.5 us after every 400th 360 ppr mark
+    (every revolution holds one): without glitch_us process finds no hole-free cycle and now says
+    which key drops them; with glitch_us = 10 every cycle's Pmax and its angle equal the original
+    recording's."""
+    d, rec = sim
+    v, chans, fs, _ = _volts(rec)
+    deg, n = _with_bounces(_ticks(rec, "deg"), 400, 200)
+    assert n >= 14
+    cols = [np.arange(v.shape[0]) / fs, *v.T, _ticks(rec, "rev").astype(float), deg.astype(float)]
+    path = _write(tmp_path / "x.csv", ["Time [s]", *[NAMES[c.name] for c in chans], "rev ticks", "deg ticks"],
+                  cols, ",")
+    offset_deg = rec.metadata["sensors"]["encoder"]["index_angle_deg"]
+    for glitch in ("", "glitch_us = 10\n"):
+        text = _mapping(chans, f'[csv]\ntime_column = "Time [s]"\n[engine]\ntdc_offset_deg = {offset_deg!r}\n')
+        (tmp_path / "m.toml").write_text(text.replace('column = "deg ticks"\n', f'column = "deg ticks"\n{glitch}'))
+        out, der = tmp_path / f"i{bool(glitch):d}.mcap", tmp_path / f"o{bool(glitch):d}.mcap"
+        assert main(["import", str(path), "--map", str(tmp_path / "m.toml"), "-o", str(out), "-q"]) == 0
+        capsys.readouterr()
+        rc = main(["process", str(out), "-o", str(der), "-q"])
+        if not glitch:
+            assert rc != 0
+            assert "state glitch_us in [counters.<rev|deg>]" in capsys.readouterr().err
+            continue
+        assert rc == 0
+        ref, got = load_cycles(d / "run_p.mcap"), load_cycles(der)
+        for key in ("pmax_bar", "theta_pmax_deg"):
+            r, g = ref.metrics[key], got.metrics[key]
+            assert r.shape == g.shape and np.isfinite(r).sum() >= 12
+            np.testing.assert_allclose(g, r, rtol=0, atol=1e-9)
+
+
+def test_trailing_empty_columns_of_a_spreadsheet_export_are_left_unmapped(tmp_path):
+    """A table saved by a spreadsheet with two empty columns after the data (``,,`` after the
+    header and after every row): refused as "column name(s) '' appear more than once", which names
+    nothing to change. Unnamed columns cannot be mapped, so they may repeat; the mapped columns
+    read as written."""
+    fs = 10e3
+    i = np.arange(3000)
+    p_v = 0.1 + 0.05 * np.sin(i / 40.0)
+    p = tmp_path / "sheet.csv"
+    p.write_text("Time [s],Pressure [V],,\n" + "".join(f"{k / fs:.5f},{x:.6f},,\n" for k, x in zip(i, p_v)))
+    (tmp_path / "m.toml").write_text('[csv]\ntime_column = "Time [s]"\n[analog.channels.p_cyl1]\n'
+                                     'column = "Pressure [V]"\nunit = "bar"\nunit_per_volt = 15.0\n')
+    src = CsvSource(p, tmp_path / "m.toml")
+    got = np.concatenate([b.codes[:, 0] for b in src.blocks()])
+    assert src._fs == fs and np.array_equal(got, np.round(p_v, 6))
+    assert src.table.columns == ["Time [s]", "Pressure [V]", "", ""]
+    p.write_text("Time [s],Pressure [V],Time [s]\n0,0.1,0\n")  # a named column twice is still refused
+    with pytest.raises(SourceError, match=r"column name\(s\) 'Time \[s\]' appear more than once"):
+        CsvSource(p, tmp_path / "m.toml")
+
+
+def test_an_edge_list_with_a_header_and_blank_lines_only_says_so_without_numpy_warnings(tmp_path):
+    """The header, then blank lines: the error said so but numpy's "loadtxt: input contained no data"
+    warning came first (printed as a note by the command)."""
+    import warnings
+
+    p = tmp_path / "empty.csv"
+    p.write_text("Time [s],crank\n\n\n")
+    (tmp_path / "m.toml").write_text('[csv]\ntime_column = "Time [s]"\n[edges.crank]\ncolumn = "crank"\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(SourceError, match=r"empty\.csv: edges\.crank: the file holds no data rows"):
+            CsvSource(p, tmp_path / "m.toml")
