@@ -298,12 +298,13 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     runs = raw_runs(rec, raw, overlap=overlap)
     blocks = track_data(runs, bar, every_s=0.5)
-    from ..wording import plural
-    from .phase import FiringTdcError
     from .tdc import PressureSample, stated_offset_warning
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
     check = check_tdc_offset and config.tdc_offset_deg is not None and config.with_pressure and config.kind != "angle"
+    from ..wording import plural
+    from .phase import FiringTdcError
+
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
                       config, source=src,
