@@ -292,6 +292,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
     summary = ProcessSummary(path=dst, data_s=total, engine=describe_engine(desc, note), advice=exclusion_advice(info))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
+    from ..wording import plural
+    from .phase import FiringTdcError
+
     start = time.perf_counter()
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
@@ -302,9 +305,6 @@ def process_recording(src: str | Path, dst: str | Path, *,
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
     check = check_tdc_offset and config.tdc_offset_deg is not None and config.with_pressure and config.kind != "angle"
-    from ..wording import plural
-    from .phase import FiringTdcError
-
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *((sample,) if check else ()))),
                       config, source=src,
