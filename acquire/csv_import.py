@@ -26,7 +26,10 @@ printed to 1 us: steps of 13 and 14 us) is taken at its printed precision
 (:func:`time_quantum`): the rate is the least-squares slope of its uniform start, every
 step must lie within one quantum of ``1 / rate``, and every row within one quantum (plus
 what the rate's own uncertainty adds over the rows) of the uniform time line from row 0,
-so the mean rate over the whole file agrees too.
+so the mean rate over the whole file agrees too. A ``sample_rate_hz`` stated beside a time
+column is compared with the column's rate over its first rows (within 2 %), and every row of the
+whole column must lie within half a sample plus its printed precision of row 0 plus ``i / rate``
+(:class:`_StatedRateTime`): rows lost or repeated, or a drifting clock, anywhere in the file.
 """
 
 from __future__ import annotations
@@ -135,6 +138,7 @@ class CsvSource(MappedFileSource):
         self._quantum_s = 0.0  # the time column's printed precision, when it decides the rate (else 0)
         self._quantum_rows = 1  # the rows the rate was fitted over, then
         self._float_s = 0.0  # what float64 resolves of the time column's values (s), when the rate is taken from it
+        self._stated_slack_s = 0.0  # the time column's printed precision (s), when a rate is stated beside it
         self.time_notes: list[str] = []  # how the rate was taken from the time column, said at import
         sampled_roles = self.map.analog_channels or self.map.sampled
         if sampled_roles:
@@ -142,6 +146,7 @@ class CsvSource(MappedFileSource):
         elif self.time_column is not None:
             head = self._head_time()
             self.t_first_s = float(head[0]) if head.size else 0.0
+        self._exact_time = self._exact_time_origin() if self.map.edges else None
         self.duration_s = None
         self._whole: dict[str, np.ndarray] | None = None  # the counter and sampled columns, once read
         self._sampled_notes: list[str] = []
@@ -167,9 +172,12 @@ class CsvSource(MappedFileSource):
         table.index(self.time_column, "csv.time_column")
         return table
 
-    def _head_time(self, *, as_printed: bool = False) -> np.ndarray:
+    def _head_time(self, *, as_printed: bool = False, minus: int | None = None) -> np.ndarray:
+        """The time column's first :data:`RATE_ROWS` values, in s (``as_printed``: in its unit);
+        ``minus``: minus that whole number, exactly (:meth:`TextTable.chunks` ``offsets``)."""
         got, n = [], 0
-        for _, d in self.table.chunks([self.time_column]):
+        offsets = {self.time_column: minus} if minus is not None else None
+        for _, d in self.table.chunks([self.time_column], offsets=offsets):
             got.append(d[self.time_column])
             n += got[-1].shape[0]
             if n >= RATE_ROWS:
@@ -177,14 +185,33 @@ class CsvSource(MappedFileSource):
         t = np.concatenate(got)[:RATE_ROWS] if got else np.zeros(0)
         return t if as_printed else t * self.time_scale
 
+    def _exact_time_origin(self) -> tuple[int, float] | None:
+        """``(whole, first)`` for reading the edge lists' times exactly: a whole number near the
+        time column's first value (in its unit), taken off the printed digits before they become
+        floats (:meth:`TextTable.chunks` ``offsets``), and that first value minus it. None where
+        float64 resolves the column's values to 0.1 ns anyway (times under 4.5e5 s, about 5 days)."""
+        assert self.t_first_s is not None and self.time_column is not None  # the edge lists need them
+        printed_first = self.t_first_s / self.time_scale
+        if float(np.spacing(abs(printed_first))) * self.time_scale <= 1e-10:
+            return None
+        whole = math.floor(printed_first)
+        head = next(iter(self.table.chunks([self.time_column], offsets={self.time_column: whole})), None)
+        return whole, float(head[1][self.time_column][0]) if head is not None else 0.0
+
     def _sample_rate(self) -> float:
         fs = self.map.csv.get("sample_rate_hz")
         if fs is not None:
             if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
                 raise SourceError(f"mapping: csv.sample_rate_hz = {fs!r}; it must be a number > 0 Hz")
             if self.time_column is not None:
-                t = self._head_time()
+                printed = self._head_time(as_printed=True)
+                t = printed * self.time_scale
                 self.t_first_s = float(t[0]) if t.size else 0.0
+                # how far a row may lie from row 0 + i / fs over the whole file (_StatedRateTime):
+                # half a sample, plus the column's printed precision and what float64 resolves there
+                if printed.size:
+                    self._stated_slack_s = (time_quantum(printed) + float(np.spacing(np.max(np.abs(printed))))) \
+                        * self.time_scale
                 # the column's own rate: its mean step over these rows (right for a column printed coarsely)
                 # or its median step (right across a gap), whichever is nearer the stated rate
                 own_steps = [float(t[-1] - t[0]) / (t.size - 1), float(np.median(np.diff(t)))] if t.size > 2 else []
@@ -241,6 +268,8 @@ class CsvSource(MappedFileSource):
             raise SourceError(f"{self.path}: line {self.table.header_lines + 2}: time column {self.time_column!r} "
                               f"steps by {dt[0]:.9g} s, its usual step is {step:.9g} s: the samples are not uniform; "
                               f"{_STATE_RATE}")
+        if q_float > 1e-10:  # the rate from the printed digits, not from their float64 rounding
+            t = self._head_time(minus=math.floor(printed[0])) * self.time_scale
         if not quantised:
             return k / float(t[k] - t[0])
         i = np.arange(k + 1, dtype=np.float64) - k / 2
@@ -345,8 +374,9 @@ class CsvSource(MappedFileSource):
         if self.time_column is not None:
             names.append(self.time_column)
         analog = _AnalogBlocks(self, self._fs)
-        check = _UniformTime(self, self._fs) if (self.time_column is not None
-                                                 and "sample_rate_hz" not in m.csv) else None
+        check: _UniformTime | _StatedRateTime | None = None
+        if self.time_column is not None:
+            check = _StatedRateTime(self, self._fs) if "sample_rate_hz" in m.csv else _UniformTime(self, self._fs)
         rows = 0
         for first_line, d in self.table.chunks(names):
             n = next(iter(d.values())).shape[0]
@@ -460,6 +490,47 @@ class _UniformTime:
         self.rows += t_s.size
         if t_s.size:
             self.prev = float(t_s[-1])
+
+
+class _StatedRateTime:
+    """Checks, across blocks, that the rows of the time column lie within half a sample (plus the
+    column's printed precision) of row 0 plus ``i / fs`` at the stated ``[csv] sample_rate_hz``:
+    rows lost or repeated anywhere in the file, or a clock that drifts from the stated rate, are
+    refused naming the first line off (the stated rate is compared with the column's own only
+    over its first rows, :meth:`CsvSource._sample_rate`). A single row off between rows on the
+    line is a time stamp printed wrong, not a sample lost (the samples are those of the stated
+    rate) and passes; two rows off in a row do not."""
+
+    def __init__(self, src: CsvSource, fs: float) -> None:
+        self.src, self.fs = src, fs
+        self.tol_s = 0.5 / fs + src._stated_slack_s
+        self.rows = 0
+        self.pending: tuple | None = None  # (line, time, row) of the previous block's last row, when off
+
+    def feed(self, t_s: np.ndarray, first_line: int) -> None:
+        if not t_s.size:
+            return
+        i = self.rows + np.arange(t_s.size, dtype=np.float64)
+        off = ~(np.abs(t_s - i / self.fs) <= self.tol_s)  # a NaN time is off too
+        if self.pending is not None and off[0]:
+            self._refuse(*self.pending)
+        two = np.flatnonzero(off[:-1] & off[1:])
+        if two.size:
+            j = int(two[0])
+            self._refuse(first_line + j, float(t_s[j]), int(i[j]))
+        self.pending = (first_line + t_s.size - 1, float(t_s[-1]), int(i[-1])) if off[-1] else None
+        self.rows += t_s.size
+
+    def _refuse(self, line: int, t_s: float, row: int) -> None:
+        dev = t_s - row / self.fs
+        own = f" (the column's mean rate up to there: {row / t_s:.9g} Hz)" if row and t_s > 0 else ""
+        unit = self.src.map.csv.get("time_unit", "s")
+        raise SourceError(f"{self.src.path}: line {line}: time column {self.src.time_column!r} reads {t_s:.9g} s "
+                          f"after row 0, {dev:+.3g} s ({dev * self.fs:+.3g} samples) off row {row} / {self.fs:.9g} "
+                          f"Hz (csv.sample_rate_hz, time_unit = \"{unit}\"), the row after it too{own}: "
+                          "more than half a sample (plus the column's printed precision), so rows are lost or "
+                          "repeated there, or the clock does not run at the stated rate; correct the file there, "
+                          "or leave out sample_rate_hz to take the rate from the time column")
 
 
 class _AnalogBlocks:
@@ -642,14 +713,20 @@ def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str)
     times, levels = [], []
     prev: bool | None = None
     rows = 0
-    for _, d in table.chunks([column, src.time_column]):
+    # a time column of large values (a Unix time, 1.7e9 s: float64 steps of 2.4e-7 s) is read as its
+    # value minus a whole number near its first, exactly (CsvSource._exact_time_origin)
+    offsets = {src.time_column: src._exact_time[0]} if src._exact_time is not None else None
+    t_first_s = src.t_first_s or 0.0
+    for _, d in table.chunks([column, src.time_column], offsets=offsets):
         high = d[column] >= 0.5
         if not high.size:
             continue
         rows += high.size
         before = np.concatenate([[high[0] if prev is None else prev], high[:-1]])
         change = high != before
-        times.append(d[src.time_column][change] * src.time_scale - src.t_first_s)
+        t = d[src.time_column][change]
+        times.append((t - src._exact_time[1]) * src.time_scale if src._exact_time is not None
+                     else t * src.time_scale - t_first_s)
         levels.append(high[change])
         prev = bool(high[-1])
     if rows == 0:

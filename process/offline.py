@@ -64,6 +64,9 @@ EXCLUSION_ADVICE = {
 ENCODER_EDGE_LIST_ADVICE = ("for an encoder edge list, state glitch_us in its [edges.<name>] table (without it "
                             "double edges are kept, one mark too many: the import counts them, "
                             "csv.edges.<name>.close_edges)")
+COUNTER_GLITCH_ADVICE = ("for imported counter trains, state glitch_us in [counters.<rev|deg>] (without it "
+                         "double edges are kept, one mark too many: the import counts them, "
+                         "sensors.counters.<role>.close_edges)")
 #: Offline processing merges raw blocks into runs of about this many seconds.
 COALESCE_S = 4.0
 #: Coalesced runs the reader thread holds ready ahead of the processing, at most.
@@ -145,10 +148,13 @@ def no_usable_result(s: ProcessSummary) -> str | None:
 
 def exclusion_advice(info: RecordingInfo) -> str:
     """What to change when revolutions of ``info``'s recording are excluded (empty for an encoder
-    of counters or sampled signals)."""
+    of sampled signals, or of counters without double edges counted at import)."""
     if info.kind is RecordingKind.ENCODER:
         edges = ((info.metadata.get("csv") or {}).get("edges") or {}).values()
-        return ENCODER_EDGE_LIST_ADVICE if any(e.get("kind") == "encoder" for e in edges) else ""
+        if any(e.get("kind") == "encoder" for e in edges):
+            return ENCODER_EDGE_LIST_ADVICE
+        counters = ((info.metadata.get("sensors") or {}).get("counters") or {}).values()
+        return COUNTER_GLITCH_ADVICE if any(isinstance(c, dict) and c.get("close_edges") for c in counters) else ""
     return EXCLUSION_ADVICE.get(info.kind, "") if info.kind is not None else ""
 
 
@@ -309,6 +315,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
                              motored=is_motored(info.test_point))
     if info.analog_channels is not None and config.with_pressure:
         summary.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
+    from ..wording import plural
+    from .phase import FiringTdcError
+
     start = time.perf_counter()
     bar = progress_bar(total, f"processing {src.name}", quiet=not progress)
     # a file need not be processed in the source's 0.1 s blocks: ~4 s runs give the
@@ -327,6 +336,13 @@ def process_recording(src: str | Path, dst: str | Path, *,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
                                   **adc.provenance()},
                       overlap=overlap)
+    except FiringTdcError as exc:  # holes from excluded revolutions: say what to change for this source
+        if not summary.advice or "hole-free" not in str(exc):
+            raise
+        seen = (f"{plural(len(summary.excluded_revolutions), 'revolution')} excluded, e.g. "
+                f"{summary.excluded_revolutions[0]}" if summary.excluded_revolutions else
+                "if revolutions are excluded there")
+        raise FiringTdcError(f"{exc}; {seen}: {summary.advice}") from None
     finally:
         bar.close()
         close_runs = getattr(runs, "close", None)
