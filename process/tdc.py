@@ -1102,10 +1102,12 @@ def _speed_at_tdcs_deg_s(geom: EngineGeometry, blocks: Sequence, kinematics: Seq
         for cyl in cyls:
             tdc = geom.firing_tdc_deg[cyl - 1]
             angle = tdc + CYCLE_DEG * math.ceil((b.theta0_deg - tdc) / CYCLE_DEG)
-            for k in kinematics:
-                theta = (k.first_index + np.arange(len(k))) * k.step_deg + k.frame_offset_deg
-                if len(k) > 1 and theta[0] <= angle <= theta[-1]:
-                    found.append(math.degrees(float(np.interp(angle, theta, k.omega_rad_s))))
+            for k in kinematics:  # sample x of the grid (first_index + i) step + frame_offset, linear between two
+                x = (angle - k.frame_offset_deg) / k.step_deg - k.first_index
+                if len(k) > 1 and 0.0 <= x <= len(k) - 1:
+                    i = min(int(x), len(k) - 2)
+                    w = k.omega_rad_s
+                    found.append(math.degrees(float(w[i] + (x - i) * (w[i + 1] - w[i]))))
                     break
     return float(np.mean(found)) if found else None
 
