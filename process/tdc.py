@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from ..conventions import CYCLE_DEG
@@ -346,111 +347,125 @@ POLYTROPIC_N_BOUNDS = (1.05, 1.6)
 
 def _polytropic_fit(v_m3: np.ndarray, p_bar: np.ndarray) -> tuple[float, float]:
     """(residual sum of squares, n) of ``p = C V^-n + dp`` by least squares, ``C``, ``dp``
-    linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset)."""
+    linear for each ``n`` (a pegging error is the ``dp``; Tunestål's sensor offset), ``n`` searched
+    over :data:`POLYTROPIC_N_BOUNDS` (:func:`_polytropic_minima`)."""
     lv = np.log(v_m3 / v_m3.max())
-    pc = p_bar - p_bar.mean()
-    size = lv.size
-
-    def rss(n: float) -> float:  # the two-parameter least squares in closed form (centred)
-        x = np.exp(-n * lv)
-        xc = x - np.add.reduce(x) / size  # x.mean(), bit for bit, without its per-call overhead
-        sxx = float(xc @ xc)
-        r = pc - (float(xc @ pc) / sxx) * xc if sxx > 0 else pc
-        return float(r @ r)
-
-    fun, n = bounded_minimum(rss, *POLYTROPIC_N_BOUNDS, xatol=1e-4)
-    return float(fun), float(n)
+    fun, n = _polytropic_minima(lv[None, :], p_bar - p_bar.mean(), *POLYTROPIC_N_BOUNDS, 1e-4, 500)
+    return float(fun[0]), float(n[0])
 
 
 def _polytropic_rss_grid(v_m3: np.ndarray, p_bar: np.ndarray) -> list[float]:
     """The residual sum of squares of :func:`_polytropic_fit` of every row of ``v_m3`` (the volumes of
-    one trial TDC a row) against the one trace ``p_bar``, bit for bit, all rows at once.
-
-    The rows' minimisations over ``n`` run side by side: :func:`bounded_minima` steps every row as
-    :func:`bounded_minimum` steps one, and each row's residual takes the same operations as
-    ``_polytropic_fit``'s (the elementwise ones on all rows together; the dot products as a stack of
-    vector-vector products, which NumPy's ``matmul`` hands to the same BLAS dot as ``@`` on one row), so a
-    row's value is the one ``_polytropic_fit`` gives it.
-    """
+    one trial TDC a row) against the one trace ``p_bar``, all rows in one kernel call: each row's value
+    is the one ``_polytropic_fit`` gives it alone, bit for bit (the same kernel on that row)."""
     lv = np.log(v_m3 / v_m3.max(axis=1, keepdims=True))
-    pc = p_bar - p_bar.mean()
-    size = lv.shape[1]
-    pc_column = pc[:, None]
-
-    def dots(u: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:  # u[i] @ v[i] (None: u[i] @ pc) per row
-        return np.matmul(u[:, None, :], pc_column if v is None else v[:, :, None]).ravel()
-
-    def rss(rows: np.ndarray, n: np.ndarray) -> np.ndarray:
-        x = np.exp(-n[:, None] * lv[rows])
-        xc = x - (np.add.reduce(x, axis=1) / size)[:, None]
-        sxx = dots(xc, xc)
-        fit = sxx > 0
-        coef = np.divide(dots(xc), sxx, out=np.zeros_like(sxx), where=fit)
-        r = np.where(fit[:, None], pc - coef[:, None] * xc, pc)
-        return dots(r, r)
-
-    fun, _ = bounded_minima(rss, lv.shape[0], *POLYTROPIC_N_BOUNDS, xatol=1e-4)
-    return [float(f) for f in fun]
+    fun, _ = _polytropic_minima(lv, p_bar - p_bar.mean(), *POLYTROPIC_N_BOUNDS, 1e-4, 500)
+    return fun.tolist()
 
 
-def bounded_minima(func: Callable[[np.ndarray, np.ndarray], np.ndarray], n_rows: int, lo: float, hi: float, *,
-                   xatol: float = 1e-5, max_calls: int = 500) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`bounded_minimum` of ``n_rows`` functions at once: ``(f(x), x)`` per row, each the one
-    :func:`bounded_minimum` finds for that row's function alone, bit for bit (every step is the same
-    arithmetic, on arrays). ``func(rows, x)``: the values of the functions of ``rows`` at ``x``
-    (one point a row); a row stops when its own search ends."""
+@numba.njit(cache=True, nogil=True)
+def _polytropic_rss(lv: np.ndarray, pc: np.ndarray, n: float, x: np.ndarray) -> float:  # pragma: no cover
+    """The residual sum of squares of ``pc ~ c (e^(-n lv) - mean)`` (the centred two-parameter least
+    squares of :func:`_polytropic_fit` at one ``n``); ``x`` scratch of ``lv``'s size."""
+    m = lv.size
+    s = 0.0
+    for i in range(m):
+        x[i] = math.exp(-n * lv[i])
+        s += x[i]
+    mean = s / m
+    sxx = 0.0
+    sxp = 0.0
+    for i in range(m):
+        x[i] -= mean
+        sxx += x[i] * x[i]
+        sxp += x[i] * pc[i]
+    coef = sxp / sxx if sxx > 0.0 else 0.0
+    rss = 0.0
+    for i in range(m):
+        r = pc[i] - coef * x[i]
+        rss += r * r
+    return rss
+
+
+@numba.njit(cache=True, nogil=True)
+def _polytropic_minima(lv: np.ndarray, pc: np.ndarray, lo: float, hi: float, xatol: float,
+                       max_calls: int) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """``(rss, n)`` per row of ``lv`` (rows, m: the log volume ratios of one trial TDC a row) at the
+    minimum over ``n`` in ``lo .. hi`` of :func:`_polytropic_rss` against the centred pressure ``pc``
+    (m,): :func:`bounded_minimum`'s search (Brent's bounded method, scipy's ``fminbound``) step for
+    step on each row. The TDC check of every ``process`` runs thousands of these searches."""
+    rows = lv.shape[0]
+    fun = np.empty(rows)
+    arg = np.empty(rows)
+    x = np.empty(lv.shape[1])
     sqrt_eps = math.sqrt(2.2e-16)
     golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
-    a, b = np.full(n_rows, float(lo)), np.full(n_rows, float(hi))
-    fulc = a + golden_mean * (b - a)
-    nfc, xf = fulc.copy(), fulc.copy()
-    rat, e = np.zeros(n_rows), np.zeros(n_rows)
-    fx = np.asarray(func(np.arange(n_rows), xf), dtype=np.float64)
-    num = np.ones(n_rows, dtype=np.int64)
-    ffulc, fnfc = fx.copy(), fx.copy()
-    xm = 0.5 * (a + b)
-    tol1 = sqrt_eps * np.abs(xf) + xatol / 3.0
-    tol2 = 2.0 * tol1
-    while True:
-        rows = np.flatnonzero((np.abs(xf - xm) > (tol2 - 0.5 * (b - a))) & (num < max_calls))
-        if not rows.size:
-            return fx, xf
-        ra, rb, rxf, rfx, rnfc, rfulc = a[rows], b[rows], xf[rows], fx[rows], nfc[rows], fulc[rows]
-        rfnfc, rffulc, re, rrat, rxm, rtol1, rtol2 = fnfc[rows], ffulc[rows], e[rows], rat[rows], xm[rows], \
-            tol1[rows], tol2[rows]
-        parabolic = np.abs(re) > rtol1  # a parabolic step, when acceptable
-        r = (rxf - rnfc) * (rfx - rffulc)
-        q = (rxf - rfulc) * (rfx - rfnfc)
-        p = (rxf - rfulc) * q - (rxf - rnfc) * r
-        q = 2.0 * (q - r)
-        p = np.where(q > 0.0, -p, p)
-        q = np.abs(q)
-        ok = parabolic & (np.abs(p) < np.abs(0.5 * q * re)) & (p > q * (ra - rxf)) & (p < q * (rb - rxf))
-        e_new = np.where(parabolic, rrat, re)
-        step = np.divide(p + 0.0, q, out=np.zeros_like(p), where=ok)
-        x = rxf + step
-        step = np.where(((x - ra) < rtol2) | ((rb - x) < rtol2), rtol1 * np.where(rxm - rxf < 0, -1.0, 1.0), step)
-        golden = ~ok
-        e_new = np.where(golden, np.where(rxf >= rxm, ra - rxf, rb - rxf), e_new)
-        rat_new = np.where(golden, golden_mean * e_new, step)
-        x = rxf + np.where(rat_new < 0, -1.0, 1.0) * np.maximum(np.abs(rat_new), rtol1)
-        fu = np.asarray(func(rows, x), dtype=np.float64)
-        better = fu <= rfx
-        a[rows] = np.where(better, np.where(x >= rxf, rxf, ra), np.where(x < rxf, x, ra))
-        b[rows] = np.where(better, np.where(x >= rxf, rb, rxf), np.where(x < rxf, rb, x))
-        second = ~better & ((fu <= rfnfc) | (rnfc == rxf))
-        third = ~better & ~second & ((fu <= rffulc) | (rfulc == rxf) | (rfulc == rnfc))
-        fulc[rows] = np.where(better | second, rnfc, np.where(third, x, rfulc))
-        ffulc[rows] = np.where(better | second, rfnfc, np.where(third, fu, rffulc))
-        nfc[rows] = np.where(better, rxf, np.where(second, x, rnfc))
-        fnfc[rows] = np.where(better, rfx, np.where(second, fu, rfnfc))
-        xf[rows] = np.where(better, x, rxf)
-        fx[rows] = np.where(better, fu, rfx)
-        e[rows], rat[rows] = e_new, rat_new
-        num[rows] += 1
-        xm[rows] = 0.5 * (a[rows] + b[rows])
-        tol1[rows] = sqrt_eps * np.abs(xf[rows]) + xatol / 3.0
-        tol2[rows] = 2.0 * tol1[rows]
+    for row in range(rows):
+        v = lv[row]
+        a, b = lo, hi
+        fulc = a + golden_mean * (b - a)
+        nfc, xf = fulc, fulc
+        rat = 0.0
+        e = 0.0
+        fx = _polytropic_rss(v, pc, xf, x)
+        num = 1
+        ffulc = fx
+        fnfc = fx
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        while abs(xf - xm) > (tol2 - 0.5 * (b - a)):
+            golden = True
+            if abs(e) > tol1:  # a parabolic step, when acceptable
+                golden = False
+                r = (xf - nfc) * (fx - ffulc)
+                q = (xf - fulc) * (fx - fnfc)
+                p = (xf - fulc) * q - (xf - nfc) * r
+                q = 2.0 * (q - r)
+                if q > 0.0:
+                    p = -p
+                q = abs(q)
+                r = e
+                e = rat
+                if abs(p) < abs(0.5 * q * r) and p > q * (a - xf) and p < q * (b - xf):
+                    rat = (p + 0.0) / q
+                    u = xf + rat
+                    if (u - a) < tol2 or (b - u) < tol2:
+                        rat = tol1 * (-1.0 if xm - xf < 0 else 1.0)
+                else:
+                    golden = True
+            if golden:
+                e = (a - xf) if xf >= xm else (b - xf)
+                rat = golden_mean * e
+            u = xf + (-1.0 if rat < 0 else 1.0) * max(abs(rat), tol1)
+            fu = _polytropic_rss(v, pc, u, x)
+            num += 1
+            if fu <= fx:
+                if u >= xf:
+                    a = xf
+                else:
+                    b = xf
+                fulc, ffulc = nfc, fnfc
+                nfc, fnfc = xf, fx
+                xf, fx = u, fu
+            else:
+                if u < xf:
+                    a = u
+                else:
+                    b = u
+                if fu <= fnfc or nfc == xf:
+                    fulc, ffulc = nfc, fnfc
+                    nfc, fnfc = u, fu
+                elif fu <= ffulc or fulc == xf or fulc == nfc:
+                    fulc, ffulc = u, fu
+            xm = 0.5 * (a + b)
+            tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+            tol2 = 2.0 * tol1
+            if num >= max_calls:
+                break
+        fun[row] = fx
+        arg[row] = xf
+    return fun, arg
 
 
 def bounded_minimum(func: Callable[[float], float], lo: float, hi: float, *, xatol: float = 1e-5,

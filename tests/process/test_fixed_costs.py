@@ -1,6 +1,6 @@
 """What makes a short recording cheap to process in a warm process gives the same results as before:
-the TDC check's bounded minimum is scipy's to the bit, its folded median cycle is ``np.median``'s, and a
-recording processed twice in one process (the kernels, the reader's kept chunk warm) gives the same bytes."""
+the TDC check's bounded minimum is scipy's to the bit (its polytropic kernel the NumPy reference's), its
+folded median cycle is ``np.median``'s, and a recording processed twice in one process (the kernels, the reader's kept chunk warm) gives the same bytes."""
 
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ from crankpress.process.tdc import (
     _binned_median,
     _polytropic_fit,
     _polytropic_rss_grid,
-    bounded_minima,
     bounded_minimum,
     pressure_asymmetry,
 )
@@ -77,22 +76,22 @@ def test_polytropic_fit_finds_the_exponent():
     assert rss < 1e-6
 
 
-#: Row functions of different shapes (minimum inside, at a bound, flat, a kink) for bounded_minima.
-ROW_FUNCTIONS = [_rss(*_compression(1.32, 0.02, 0)), _rss(*_compression(1.12, 0.2, 1)),
-                 lambda x: (x - 1.3) ** 2 + np.sin(7.0 * x) * 0.1, lambda x: x, lambda x: -x, lambda x: 1.0,
-                 lambda x: abs(x - 1.23456)]
+def _polytropic_fit_numpy(v: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """The plain-NumPy reference of the kernel of _polytropic_fit: the closed-form residual at each n,
+    minimised by bounded_minimum (scipy's search to the bit)."""
+    return bounded_minimum(_rss(v, p), *POLYTROPIC_N_BOUNDS, xatol=1e-4)
 
 
-@pytest.mark.parametrize("max_calls", [500, 5])
-def test_bounded_minima_is_bounded_minimum_of_every_row(max_calls):
-    """Every row's search is bounded_minimum's alone, to the bit, also where rows end after different
-    numbers of steps and where max_calls stops them."""
-    def rows_func(rows, x):
-        return np.array([float(ROW_FUNCTIONS[r](float(xi))) for r, xi in zip(rows, x)])
-
-    fx, xf = bounded_minima(rows_func, len(ROW_FUNCTIONS), *POLYTROPIC_N_BOUNDS, xatol=1e-4, max_calls=max_calls)
-    want = [bounded_minimum(f, *POLYTROPIC_N_BOUNDS, xatol=1e-4, max_calls=max_calls) for f in ROW_FUNCTIONS]
-    assert list(zip(fx.tolist(), xf.tolist())) == want
+@pytest.mark.parametrize(("n", "noise_bar", "seed"), [(1.32, 0.02, 0), (1.12, 0.2, 1), (1.58, 0.0, 2),
+                                                      (1.05, 0.05, 3), (1.6, 0.5, 4)])
+def test_polytropic_fit_kernel_is_the_numpy_reference(n, noise_bar, seed):
+    """The numba kernel's residual and exponent are the NumPy reference's to rounding (the same search,
+    step for step; only the order of the sums differs), exponents at the bounds included."""
+    v, p = _compression(n, noise_bar, seed)
+    rss, n_fit = _polytropic_fit(v, p)
+    want_rss, want_n = _polytropic_fit_numpy(v, p)
+    assert rss == pytest.approx(want_rss, rel=1e-9, abs=1e-12)
+    assert n_fit == pytest.approx(want_n, abs=1e-9)
 
 
 @pytest.mark.parametrize(("geom", "start_deg", "step_deg", "n", "noise_bar"), [
@@ -103,8 +102,8 @@ def test_bounded_minima_is_bounded_minimum_of_every_row(max_calls):
 ])
 def test_polytropic_rss_grid_is_polytropic_fit_of_every_row(geom, start_deg, step_deg, n, noise_bar):
     """The residual of every trial TDC of a grid, all at once, is _polytropic_fit's of that row alone, to the
-    bit (the TDC check's and `crankpress tdc --fired`'s grid searches), also for a row of constant volume
-    (no exponent to fit: the residual is the centred pressure's)."""
+    bit (the TDC check's and `crankpress tdc --fired`'s grid searches), and the NumPy reference's to rounding,
+    also for a row of constant volume (no exponent to fit: the residual is the centred pressure's)."""
     x = np.arange(start_deg, -12.0, step_deg)
     p = 1.0 * (geom.cylinder_volume_m3(x).max() / geom.cylinder_volume_m3(x)) ** n + 0.3
     p = p + np.random.default_rng(7).normal(0.0, noise_bar, x.size)
@@ -113,8 +112,9 @@ def test_polytropic_rss_grid_is_polytropic_fit_of_every_row(geom, start_deg, ste
     v = np.vstack([v, np.full(x.size, 4e-4)])
     got = _polytropic_rss_grid(v, p)
     assert got == [_polytropic_fit(row.copy(), p)[0] for row in v]
+    assert got[:-1] == pytest.approx([_polytropic_fit_numpy(row, p)[0] for row in v[:-1]], rel=1e-9)
     pc = p - p.mean()
-    assert got[-1] == float(pc @ pc) and got[-2] < got[-1]
+    assert got[-1] == pytest.approx(float(pc @ pc), rel=1e-12) and got[-2] < got[-1]
 
 
 def _asymmetry_one_axis_at_a_time(x_deg, p_bar):
