@@ -1,6 +1,7 @@
 """What makes a short recording cheap to process in a warm process gives the same results as before:
 the TDC check's bounded minimum is scipy's to the bit (its polytropic kernel the NumPy reference's), its
-folded median cycle is ``np.median``'s, and a recording processed twice in one process (the kernels, the reader's kept chunk warm) gives the same bytes."""
+folded median cycle is ``np.median``'s, and a recording processed twice in one process (the kernels, the
+reader's kept chunk warm) gives the same bytes."""
 
 from __future__ import annotations
 
