@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numba
@@ -546,13 +547,41 @@ def misfire_flush(state: MisfireState) -> tuple[MisfireState, list]:
     return state, out
 
 
-def misfire_lines(checks: list) -> list[str]:
+def pressure_agreement(checks: Sequence[B.MisfireCheck],
+                       combustion: Mapping[tuple[int, float], int]) -> dict[int, tuple[int, int, int, int]]:
+    """How the rated firings of ``checks`` agree with what the measured pressure says they burnt, per
+    cylinder: ``(compared, pressure misfires, false alarms, missed)``. ``combustion``: the
+    :class:`~crankpress.recording.blocks.CombustionClass` of each cylinder-cycle, keyed by ``(cylinder,
+    firing_tdc_deg)`` (the same firing TDC a check carries). A firing is compared when the pressure
+    classified it (not ``UNKNOWN``); a false alarm is a misfire rating on a cycle the pressure shows
+    burnt normally, a miss a firing rated fired that the pressure shows misfired (a partial burn is
+    neither). Cylinders without a compared firing are left out."""
+    out: dict[int, list[int]] = {}
+    for c in checks:
+        if c.misfire == B.MisfireClass.UNRATED:
+            continue
+        cls = combustion.get((c.cylinder, c.firing_tdc_deg), B.CombustionClass.UNKNOWN)
+        if cls == B.CombustionClass.UNKNOWN:
+            continue
+        row = out.setdefault(c.cylinder, [0, 0, 0, 0])
+        row[0] += 1
+        burnt_none = cls == B.CombustionClass.MISFIRE
+        row[1] += burnt_none
+        row[2] += c.misfire == B.MisfireClass.MISFIRE and cls == B.CombustionClass.NORMAL
+        row[3] += c.misfire == B.MisfireClass.FIRED and burnt_none
+    return {cyl: (row[0], row[1], row[2], row[3]) for cyl, row in sorted(out.items())}
+
+
+def misfire_lines(checks: list, combustion: Mapping[tuple[int, float], int] | None = None) -> list[str]:
     """What a recording's misfire checks say, one line per cylinder (the summaries of ``info`` and
-    ``process``): firings rated, misfires among them (with their share), firings not rated."""
+    ``process``): firings rated, misfires among them (with their share), firings not rated; with the
+    pressure's ``combustion`` of the same cycles (:func:`pressure_agreement`), how many misfires the
+    pressure shows among the rated firings and the ratings it contradicts."""
     from ..wording import plural
 
     if not checks:
         return ["  (no firing rated)"]
+    agree = pressure_agreement(checks, combustion) if combustion else {}
     lines = []
     for cyl in sorted({c.cylinder for c in checks}):
         mine = [c.misfire for c in checks if c.cylinder == cyl]
@@ -560,6 +589,11 @@ def misfire_lines(checks: list) -> list[str]:
         n_mis = sum(1 for m in mine if m == B.MisfireClass.MISFIRE)
         share = f" ({100.0 * n_mis / rated:.1f} %)" if rated else ""
         unrated = len(mine) - rated
-        lines.append(f"  cylinder {cyl}: {plural(n_mis, 'misfire')} in {plural(rated, 'firing')} rated{share}"
-                     + (f", {unrated} not rated (a segment's first cycles)" if unrated else ""))
+        line = (f"  cylinder {cyl}: {plural(n_mis, 'misfire')} in {plural(rated, 'firing')} rated{share}"
+                + (f", {unrated} not rated (a segment's first cycles)" if unrated else ""))
+        if cyl in agree:
+            compared, burnt_none, false_alarms, missed = agree[cyl]
+            line += (f"; the measured pressure: {plural(burnt_none, 'misfire')} in {compared} compared, "
+                     f"{plural(false_alarms, 'false alarm')}, {missed} missed")
+        lines.append(line)
     return lines

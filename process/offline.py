@@ -88,6 +88,7 @@ class ProcessSummary:
     flags: list = field(default_factory=list)  # CycleFlag bits of every CycleMetrics
     clipped: list = field(default_factory=list)  # (cylinder, saturation_fraction, pmax_sample_bar) per CycleMetrics
     combustion: list = field(default_factory=list)  # CombustionClass of every CycleMetrics
+    burnt: dict = field(default_factory=dict)  # (cylinder, firing_tdc_deg) -> CombustionClass, for the misfire checks
     knock: list = field(default_factory=list)  # (knock_onset_deg, knock_mapo_bar) of every CycleMetrics
     misfire_checks: list = field(default_factory=list)  # every MisfireCheck (misfire from the crank kinematics)
     tdc_note: str = ""  # how the TDC offset was found, when it was estimated (crankpress process)
@@ -116,6 +117,7 @@ class ProcessSummary:
             self.flags.append(d.flags)
             self.clipped.append((d.cylinder, d.saturation_fraction, d.pmax_sample_bar))
             self.combustion.append(d.combustion)
+            self.burnt[(d.cylinder, d.firing_tdc_deg)] = d.combustion
             self.knock.append((d.knock_onset_deg, d.knock_mapo_bar))
         elif isinstance(d, B.MisfireCheck):
             self.misfire_checks.append(d)
@@ -857,7 +859,7 @@ def format_summary(s: ProcessSummary) -> str:
         from .misfire import misfire_lines
 
         lines.append("  misfires from the crank kinematics:")
-        lines.extend("  " + line for line in misfire_lines(s.misfire_checks))
+        lines.extend("  " + line for line in misfire_lines(s.misfire_checks, s.burnt))
     elif s.motored:
         lines.append(f"  misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if s.phase:

@@ -178,11 +178,13 @@ def run_info(args: argparse.Namespace) -> int:
         print(f"misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if any(t.topic == "/derived/misfire" for t in topics):
         from ..process.misfire import misfire_lines
-        from ..recording.blocks import MisfireCheck
+        from ..recording.blocks import CycleMetrics, MisfireCheck
 
+        burnt = {(b.cylinder, b.firing_tdc_deg): b.combustion for _, _, b in rec.iter_messages(["/derived/cycles"])
+                 if isinstance(b, CycleMetrics)}
         print("misfires from the crank kinematics:")
-        print("\n".join(misfire_lines([b for _, _, b in rec.iter_messages(["/derived/misfire"])
-                                       if isinstance(b, MisfireCheck)])))
+        print("\n".join(fit(line) for line in misfire_lines([b for _, _, b in rec.iter_messages(["/derived/misfire"])
+                                                          if isinstance(b, MisfireCheck)], burnt)))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():

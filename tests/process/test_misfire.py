@@ -5,7 +5,14 @@ import pytest
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.cli.study import sim_config
-from crankpress.process.misfire import MisfireConfig, misfire_flush, misfire_init, misfire_step
+from crankpress.process.misfire import (
+    MisfireConfig,
+    misfire_flush,
+    misfire_init,
+    misfire_lines,
+    misfire_step,
+    pressure_agreement,
+)
 from crankpress.process.pipeline import PipelineConfig, run
 from crankpress.recording import blocks as B
 from crankpress.recording.info import RecordingInfo
@@ -52,6 +59,30 @@ def test_misfires_found_and_fired_cycles_left_alone(point):
     # the roughness separates: fired firings about 1, misfires several times the threshold's margin
     assert np.median([abs(c.roughness) for c in fired]) < 1.0
     assert np.median([c.roughness for c in misfired]) > 1.5 * rated[0].threshold
+
+
+def test_the_pressure_agreement_is_the_truths(point):
+    """The measured pressure's misfires among the rated firings are the simulator's, and the false alarms
+    and misses it counts are the ratings the truth contradicts (on engine c too, whose mode is not the
+    default's), and the summary line says them."""
+    truth, derived = point
+    checks = [b for b in derived if isinstance(b, B.MisfireCheck)]
+    burnt = {(m.cylinder, m.firing_tdc_deg): m.combustion for m in derived if isinstance(m, B.CycleMetrics)}
+    agree = pressure_agreement(checks, burnt)
+    assert sorted(agree) == [1, 2, 3]
+    for cyl, (compared, burnt_none, false_alarms, missed) in agree.items():
+        rated = [c for c in checks if c.cylinder == cyl and c.misfire != B.MisfireClass.UNRATED
+                 and (cyl, c.firing_tdc_deg) in burnt]
+        assert compared == len(rated) > 100
+        assert burnt_none == sum((c.cycle, cyl) in truth for c in rated)
+        assert false_alarms == sum(c.misfire == B.MisfireClass.MISFIRE and (c.cycle, cyl) not in truth for c in rated)
+        assert missed == sum(c.misfire == B.MisfireClass.FIRED and (c.cycle, cyl) in truth for c in rated)
+    assert sum(a[1] for a in agree.values()) >= 25
+    line = next(x for x in misfire_lines(checks, burnt) if "cylinder 1:" in x)
+    c1 = agree[1]
+    assert line.endswith(f"; the measured pressure: {c1[1]} misfires in {c1[0]} compared, "
+                         f"{c1[2]} false alarm{'' if c1[2] == 1 else 's'}, {c1[3]} missed")
+    assert "measured pressure" not in misfire_lines(checks)[0]  # without the pressure: the ratings alone
 
 
 def test_chunk_size_invariant(point):
@@ -105,6 +136,15 @@ def test_process_writes_the_checks_and_info_counts_misfires_per_cylinder(tmp_pat
     assert "cylinder 2: 0 misfires" in text and "cylinder 3: 0 misfires" in text
     assert "misfires from the crank kinematics:" in processed  # and `process` says the same
     assert f"cylinder 1: {len(truth)} misfires in {n1} firings rated" in processed
+    from crankpress.recording.reader import open_recording
+
+    burnt1 = {b.cycle for _, _, b in open_recording(tmp_path / "p.mcap").iter_messages(["/derived/cycles"])
+              if isinstance(b, B.CycleMetrics) and b.cylinder == 1}
+    compared = {k for k, c in rated if c == 1} & burnt1  # the last firing rated has no pressure cycle
+    assert len(compared) >= n1 - 2
+    said = (f"the measured pressure: {len(truth & {(k, 1) for k in compared})} misfires in {len(compared)} "
+            "compared, 0 false alarms, 0 missed")
+    assert said in " ".join(processed.split()) and said in " ".join(text.split())
 
 
 def test_a_recording_too_short_for_the_fit_hands_every_firing_on_unrated(point):
