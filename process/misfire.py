@@ -548,14 +548,15 @@ def misfire_flush(state: MisfireState) -> tuple[MisfireState, list]:
 
 
 def pressure_agreement(checks: Sequence[B.MisfireCheck],
-                       combustion: Mapping[tuple[int, float], int]) -> dict[int, tuple[int, int, int, int]]:
+                       combustion: Mapping[tuple[int, float], int]) -> dict[int, tuple[int, int, int, int, int]]:
     """How the rated firings of ``checks`` agree with what the measured pressure says they burnt, per
-    cylinder: ``(compared, pressure misfires, false alarms, missed)``. ``combustion``: the
-    :class:`~crankpress.recording.blocks.CombustionClass` of each cylinder-cycle, keyed by ``(cylinder,
-    firing_tdc_deg)`` (the same firing TDC a check carries). A firing is compared when the pressure
-    classified it (not ``UNKNOWN``); a false alarm is a misfire rating on a cycle the pressure shows
-    burnt normally, a miss a firing rated fired that the pressure shows misfired (a partial burn is
-    neither). Cylinders without a compared firing are left out."""
+    cylinder: ``(compared, pressure misfires, partial burns rated misfires, false alarms, missed)``.
+    ``combustion``: the :class:`~crankpress.recording.blocks.CombustionClass` of each cylinder-cycle,
+    keyed by ``(cylinder, firing_tdc_deg)`` (the same firing TDC a check carries). A firing is compared
+    when the pressure classified it (not ``UNKNOWN``); a false alarm is a misfire rating on a cycle the
+    pressure shows burnt normally, a miss a firing rated fired that the pressure shows misfired; a partial
+    burn rated a misfire is counted apart (it lost part of its torque, and the kinematics see that).
+    Cylinders without a compared firing are left out."""
     out: dict[int, list[int]] = {}
     for c in checks:
         if c.misfire == B.MisfireClass.UNRATED:
@@ -563,13 +564,14 @@ def pressure_agreement(checks: Sequence[B.MisfireCheck],
         cls = combustion.get((c.cylinder, c.firing_tdc_deg), B.CombustionClass.UNKNOWN)
         if cls == B.CombustionClass.UNKNOWN:
             continue
-        row = out.setdefault(c.cylinder, [0, 0, 0, 0])
+        row = out.setdefault(c.cylinder, [0, 0, 0, 0, 0])
+        rated_misfire = c.misfire == B.MisfireClass.MISFIRE
         row[0] += 1
-        burnt_none = cls == B.CombustionClass.MISFIRE
-        row[1] += burnt_none
-        row[2] += c.misfire == B.MisfireClass.MISFIRE and cls == B.CombustionClass.NORMAL
-        row[3] += c.misfire == B.MisfireClass.FIRED and burnt_none
-    return {cyl: (row[0], row[1], row[2], row[3]) for cyl, row in sorted(out.items())}
+        row[1] += cls == B.CombustionClass.MISFIRE
+        row[2] += rated_misfire and cls == B.CombustionClass.PARTIAL_BURN
+        row[3] += rated_misfire and cls == B.CombustionClass.NORMAL
+        row[4] += not rated_misfire and cls == B.CombustionClass.MISFIRE
+    return {cyl: (row[0], row[1], row[2], row[3], row[4]) for cyl, row in sorted(out.items())}
 
 
 def misfire_lines(checks: list, combustion: Mapping[tuple[int, float], int] | None = None) -> list[str]:
@@ -592,8 +594,9 @@ def misfire_lines(checks: list, combustion: Mapping[tuple[int, float], int] | No
         line = (f"  cylinder {cyl}: {plural(n_mis, 'misfire')} in {plural(rated, 'firing')} rated{share}"
                 + (f", {unrated} not rated (a segment's first cycles)" if unrated else ""))
         if cyl in agree:
-            compared, burnt_none, false_alarms, missed = agree[cyl]
+            compared, burnt_none, partial, false_alarms, missed = agree[cyl]
             line += (f"; the measured pressure: {plural(burnt_none, 'misfire')} in {compared} compared, "
-                     f"{plural(false_alarms, 'false alarm')}, {missed} missed")
+                     + (f"{plural(partial, 'partial burn')} rated misfires, " if partial else "")
+                     + f"{plural(false_alarms, 'false alarm')}, {missed} missed")
         lines.append(line)
     return lines

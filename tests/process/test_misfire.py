@@ -70,19 +70,51 @@ def test_the_pressure_agreement_is_the_truths(point):
     burnt = {(m.cylinder, m.firing_tdc_deg): m.combustion for m in derived if isinstance(m, B.CycleMetrics)}
     agree = pressure_agreement(checks, burnt)
     assert sorted(agree) == [1, 2, 3]
-    for cyl, (compared, burnt_none, false_alarms, missed) in agree.items():
+    for cyl, (compared, burnt_none, partial, false_alarms, missed) in agree.items():
         rated = [c for c in checks if c.cylinder == cyl and c.misfire != B.MisfireClass.UNRATED
                  and (cyl, c.firing_tdc_deg) in burnt]
         assert compared == len(rated) > 100
         assert burnt_none == sum((c.cycle, cyl) in truth for c in rated)
         assert false_alarms == sum(c.misfire == B.MisfireClass.MISFIRE and (c.cycle, cyl) not in truth for c in rated)
         assert missed == sum(c.misfire == B.MisfireClass.FIRED and (c.cycle, cyl) in truth for c in rated)
+        assert partial == 0  # the simulator burnt every cycle whole or not at all here
     assert sum(a[1] for a in agree.values()) >= 25
     line = next(x for x in misfire_lines(checks, burnt) if "cylinder 1:" in x)
     c1 = agree[1]
     assert line.endswith(f"; the measured pressure: {c1[1]} misfires in {c1[0]} compared, "
-                         f"{c1[2]} false alarm{'' if c1[2] == 1 else 's'}, {c1[3]} missed")
+                         f"{c1[3]} false alarm{'' if c1[3] == 1 else 's'}, {c1[4]} missed")
     assert "measured pressure" not in misfire_lines(checks)[0]  # without the pressure: the ratings alone
+
+
+def test_partial_burns_rated_misfires_are_counted_apart():
+    """A four-cylinder (firing order 1-3-4-2, index 143.7 deg after TDC, no manifold channel) with
+    misfires and partial burns at 3200 rpm: the partial burns the kinematics rate misfires are counted
+    apart from the false alarms, against the simulator's heat release of each cycle."""
+    cfg = sim_config("default").replace(
+        engine={"n_cylinders": 4, "firing_tdc_deg": [0.0, 540.0, 180.0, 360.0], "bore_m": 0.081,
+                "stroke_m": 0.0776, "conrod_m": 0.140, "compression_ratio": 11.5},
+        combustion={"misfire_probability": 0.03, "partial_burn_probability": 0.05},
+        encoder={"index_angle_deg": 143.7}, adc={"channels": ["p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4"]})
+    bed = SimTestBed(cfg, speed_rpm=3200.0, load_nm=40.0, cycles=120, seed=4)
+    raw = list(bed.blocks())
+    heat = {(t.cycle, t.cylinder): t.heat_j for t in raw if isinstance(t, B.TruthCycle)}
+    full = np.median([h for h in heat.values() if h > 0])
+    adc = next(b for b in raw if isinstance(b, B.AnalogBlock))
+    info = RecordingInfo.from_metadata(bed.metadata(), ["/raw/encoder/rev", "/raw/encoder/deg", "/raw/adc"],
+                                       analog_channels=[c.name for c in adc.channels], path="sim four")
+    derived = list(run(raw, PipelineConfig.for_recording(info)))
+    checks = [b for b in derived if isinstance(b, B.MisfireCheck)]
+    burnt = {(m.cylinder, m.firing_tdc_deg): m.combustion for m in derived if isinstance(m, B.CycleMetrics)}
+    agree = pressure_agreement(checks, burnt)
+    assert sorted(agree) == [1, 2, 3, 4]
+    rated = [c for c in checks if c.misfire == B.MisfireClass.MISFIRE and (c.cylinder, c.firing_tdc_deg) in burnt]
+    partly = [c for c in rated if 0 < heat[(c.cycle, c.cylinder)] < 0.8 * full]
+    assert sum(a[2] for a in agree.values()) == len(partly) >= 5
+    assert sum(a[1] for a in agree.values()) == sum(
+        heat[(c.cycle, c.cylinder)] == 0 for c in checks if c.misfire != B.MisfireClass.UNRATED
+        and (c.cylinder, c.firing_tdc_deg) in burnt)
+    assert f"{agree[1][2]} partial burn" in next(x for x in misfire_lines(checks, burnt) if "cylinder 1:" in x) \
+        or agree[1][2] == 0
 
 
 def test_chunk_size_invariant(point):
