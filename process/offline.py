@@ -913,6 +913,37 @@ def figure_warnings(s: ProcessSummary) -> list[str]:
 MOTORED_NOT_RATED = "not rated (a motored recording: no cylinder fires)"
 
 
+def _per_cylinder_spread(key: str, values: np.ndarray, cylinders: np.ndarray, unit: str, fmt: str,
+                         cfmt: str) -> str:
+    """The spread of a figure on an engine of several indicated cylinders, as :func:`format_figures`
+    prints it: the cylinders' means, and the cycle-to-cycle COV and LNV of each cylinder over its own
+    cycles (their range, the cylinder of the largest COV, the lowest LNV). A COV pooled over the
+    cylinders would count their differences in mean as cycle-to-cycle variation: two cylinders 1 %
+    apart in IMEP read a COV of 0.5 % with none. A cylinder whose COV is no spread
+    (:func:`~.flags.cov_problem`: one cycle, a mean at or below 0) is named instead."""
+    from .flags import cov_problem
+    from .metrics import figure_statistics
+
+    per = {int(c): values[cylinders == c] for c in sorted(set(cylinders.tolist()))}
+    means = [float(np.mean(x)) for x in per.values()]
+    problems = {c: cov_problem(x) for c, x in per.items()}
+    stats = {c: figure_statistics(key, x) for c, x in per.items() if problems[c] is None}
+    out = f"per cylinder {min(means):{fmt}}-{max(means):{fmt}} {unit}"
+    if stats:
+        covs = {c: st.cov_pct for c, st in stats.items()}
+        lo, hi = min(covs.values()), max(covs.values())
+        worst = max(covs, key=lambda c: covs[c])
+        span = f"{lo:{cfmt}}" if f"{lo:{cfmt}}" == f"{hi:{cfmt}}" else f"{lo:{cfmt}}-{hi:{cfmt}}"
+        out += (f", COV {span} % (largest: cylinder {worst}), LNV "
+                f"{min(st.lnv_pct for st in stats.values()):.1f} %")
+    bad = [c for c, why in problems.items() if why is not None]
+    if bad:
+        names = ", ".join(map(str, bad))
+        out += (f", COV not a spread on cylinder{'s' if len(bad) > 1 else ''} {names}: {problems[bad[0]]}"
+                if len(bad) < len(per) else f", COV not a spread: {problems[bad[0]]} (each cylinder)")
+    return out
+
+
 def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], flags: Sequence[int],
                    clipped: Sequence[tuple[int, float, float]] = (), combustion: Sequence[int] = (),
                    knock: Sequence[tuple[float, float]] = (), *, motored: bool = False) -> list[str]:
@@ -966,12 +997,16 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
         lines.append("  warning: no unflagged cylinder-cycle: no Pmax or IMEP printed")
         return lines
     p, imep = np.asarray(pmax_bar)[good], np.asarray(imep_net_bar)[good]
+    cyl = np.array([c for c, _, _ in clipped])[good] if len(clipped) == len(flags) else None
     parts = []
     for name, key, v, unit, fmt, cfmt in (("Pmax", "pmax_bar", p, "bar", ".2f", ".1f"),
                                           ("net IMEP", "imep_net_bar", imep, "bar", ".3f", ".2f")):
-        problem = cov_problem(v)
         st = figure_statistics(key, v)
-        cov = "COV not a spread: " + problem if problem else f"COV {st.cov_pct:{cfmt}} %, LNV {st.lnv_pct:.1f} %"
+        if cyl is not None and len(set(cyl.tolist())) > 1:
+            cov = _per_cylinder_spread(key, v, cyl, unit, fmt, cfmt)
+        else:
+            problem = cov_problem(v)
+            cov = "COV not a spread: " + problem if problem else f"COV {st.cov_pct:{cfmt}} %, LNV {st.lnv_pct:.1f} %"
         parts.append(f"{name} {st.mean:{fmt}} {unit} ({cov})")
     n_out = int((~good).sum())
     over = f" over the {plural(int(good.sum()), 'unflagged cylinder-cycle')}" if n_out else ""

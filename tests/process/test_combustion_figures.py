@@ -237,6 +237,31 @@ def test_cov_and_lnv_of_every_figure_by_one_rule():
     assert cs.statistics()["imep_net_bar"].n == 7
 
 
+def test_the_summary_spreads_are_each_cylinders_own():
+    """On several cylinders the summary's COV and LNV are each cylinder's over its own cycles: two
+    cylinders 20 % apart in IMEP, each with a COV of 1.63 / 1.36 %, read a pooled COV of 9.3 % as if
+    their combustion varied that much from cycle to cycle; one cycle per cylinder (a 2-cycle capture)
+    has no spread at all, which the pooled figure (4.8 %) hid."""
+    from crankpress.process.offline import format_figures
+
+    imep = [4.9, 5.9, 5.0, 6.0, 5.1, 6.1]
+    cyls = [1, 2, 1, 2, 1, 2]
+    clipped = [(c, 0.0, 30.0) for c in cyls]
+    (line,) = [x for x in format_figures([30.0, 32.0, 31.0, 33.0, 32.0, 34.0], imep, [0] * 6, clipped) if "IMEP" in x]
+    text = " ".join(line.split())
+    cov1, cov2 = (100 * np.std(imep[k::2]) / np.mean(imep[k::2]) for k in (0, 1))
+    assert f"net IMEP 5.500 bar (per cylinder 5.000-6.000 bar, COV {cov2:.2f}-{cov1:.2f} % (largest: cylinder 1), " \
+           f"LNV {100 * 4.9 / 5.0:.1f} %)" in text
+    assert "COV 9." not in text and 100 * np.std(imep) / np.mean(imep) > 9.0  # the pooled figure it replaces
+    (one,) = [x for x in format_figures([30.0, 32.0], [5.0, 6.0], [0, 0], [(1, 0.0, 30.0), (2, 0.0, 32.0)])
+              if "IMEP" in x]
+    assert "COV not a spread: one cycle has no spread (each cylinder)" in " ".join(one.split())
+    # a cylinder with one unflagged cycle beside one with three: named, the other's COV kept
+    (mixed,) = [x for x in format_figures([30.0, 31.0, 32.0, 33.0], [5.0, 5.1, 4.9, 6.0], [0] * 4,
+                                          [(1, 0.0, 0.0)] * 3 + [(2, 0.0, 0.0)]) if "IMEP" in x]
+    assert "COV not a spread on cylinder 2: one cycle has no spread" in " ".join(mixed.split())
+
+
 # -- reconstructed pressure: the same kernel ------------------------------------------------------
 
 
