@@ -329,7 +329,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     from .tdc import PressureSample
 
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
-    check = check_tdc_offset and config.tdc_offset_deg is not None and config.kind != "angle"
+    check = check_tdc_offset and config.tdc_offset_deg is not None
     kept = (sample,) if config.with_pressure else ()
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *kept)),
@@ -365,13 +365,26 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
     angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock (placed by
     ``adc_clock_ppm`` already)."""
     from .pegging import intake_bdc_warning
-    from .tdc import channel_order_warning, clock_drift_warning, fired_check, stated_offset_warning
+    from .tdc import (
+        angle_zero_warning,
+        channel_order_warning,
+        clock_drift_warning,
+        fired_check,
+        stated_offset_warning,
+    )
 
     cycles = config.cycles_config()
     indicated = cycles.indicated
     order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated, [f"p_cyl{c}" for c in indicated])
-    found = [order, intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)]
-    if config.kind != "angle":
+    bdc = intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)
+    found = [order, bdc]
+    if config.kind == "angle":
+        zero = (info.metadata.get("angle_domain") or {}).get("zero_deg", 0.0)
+        if stated_offset and order is None and isinstance(zero, (int, float)):
+            misplaced = angle_zero_warning(config.geometry, float(zero), sample.blocks, indicated)
+            if misplaced is not None:  # it explains a pegging at the wrong angles
+                found = [misplaced]
+    else:
         first = fired_check(config.geometry, sample.blocks, indicated)
         if stated_offset and config.tdc_offset_deg is not None and order is None:
             found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
@@ -685,7 +698,7 @@ def process_file(src: str | Path, dst: str | Path, *, encoder: str | Path | None
     summary = process_recording(src, dst, calibration=plan.calibration, step_deg=step_deg, overwrite=overwrite,
                                 progress=progress, pegging_method=pegging_method, engine=plan.override,
                                 info=plan.info, listeners=listeners,
-                                check_tdc_offset=not plan.tdc_options and plan.info.chain != "angle",
+                                check_tdc_offset=not plan.tdc_options,
                                 source_sha256=source_sha256, overlap=overlap, adc_clock_ppm=plan.adc_clock_ppm,
                                 **plan.tdc_options)
     summary.tdc_note = plan.tdc_note

@@ -1188,6 +1188,58 @@ def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Seque
             f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")
 
 
+#: The median pressure peak of fired cycles lies this far after firing TDC, at most, deg (and not more
+#: than the same before it: a misfire peaks at TDC): beyond, an export's zero is searched where the peaks
+#: put the TDC (:func:`angle_zero_warning`). Set before looking at data: a fired peak lies 5-25 deg after
+#: TDC, a late-phased or retarded one up to 35.
+PEAK_AFTER_TDC_MAX_DEG = 40.0
+#: Where the fired check of an export re-fits its cycles after a misplaced zero: the peaks this far after
+#: the TDC it assumes, deg (the fit searches -25..+15 deg about it).
+PEAK_AFTER_TDC_TYPICAL_DEG = 10.0
+
+
+def angle_zero_warning(geom: EngineGeometry, zero_deg: float, blocks: Sequence[CylinderPressure],
+                       cylinders: Sequence[int] | None) -> str | None:
+    """A warning when the fired cycles of an angle-domain export (``blocks``, processed in the frame
+    that the mapping's ``[angle] zero_deg`` gives) put the firing TDC of cylinder 1 more than
+    :data:`TDC_DISAGREE_DEG` from where ``zero_deg`` does, else None (also for motored cycles and when
+    no estimate is usable).
+
+    An export's zero is whatever its indicating system was set to (often the gas-exchange TDC, or a
+    TDC offset entered there); a wrong one moves every angle, MFB and the IMEP (25 deg: net IMEP
+    +125 %) while Pmax barely changes. The estimate is :func:`fired_check`'s; where the pressure peaks
+    lie further from the assumed TDCs than :data:`PEAK_AFTER_TDC_MAX_DEG` (a zero hundreds of degrees
+    off, the gas-exchange TDC's 360), beyond the fit's search range, the cycles are fitted again where
+    the peaks put the TDC. The warning gives the ``zero_deg`` to set.
+    """
+    res = fired_check(geom, blocks, cylinders)
+    shift_deg = 0.0
+    if res is None or res.usable() is not None:
+        peak = _peak_after_tdc_deg(geom, blocks, cylinders)
+        if peak is None or -PEAK_AFTER_TDC_MAX_DEG <= peak <= PEAK_AFTER_TDC_MAX_DEG:
+            return None
+        step = blocks[0].step_deg
+        shift_deg = step * round((peak - PEAK_AFTER_TDC_TYPICAL_DEG) / step)
+        res = fired_check(geom, [replace(b, theta0_deg=b.theta0_deg - shift_deg) for b in blocks], cylinders)
+        if res is None or res.usable() is not None:
+            return (f"the pressure peaks lie {peak:+.0f} deg from the firing TDCs that the export's zero_deg = "
+                    f"{zero_deg:g} deg puts them at (a fired peak lies 5-25 deg after its TDC) and no fired-cycle "
+                    "estimate fits: every angle, IMEP and MFB may be wrong; check zero_deg in the mapping's [angle] "
+                    "table (the file's angle of the firing TDC of cylinder 1)")
+    # the residual r of fired_tdc_from_pressure: the TDC lies -r deg after where the frame puts it
+    after_deg = shift_deg - res.offset_deg
+    if not abs(after_deg) > TDC_DISAGREE_DEG:
+        return None
+    new_zero = float(_wrap_360(zero_deg + after_deg))
+    half = f" ({after_deg:+.0f} deg: the gas-exchange TDC taken for the firing one?)" if abs(
+        abs(after_deg) - 360.0) < 20.0 else ""
+    return (f"the export's zero_deg = {zero_deg:g} deg disagrees with its fired cycles: they put the firing TDC of "
+            f"cylinder 1 at {new_zero:.1f} deg of the file's angle, {after_deg:+.1f} deg from it{half} "
+            f"({res.n} cylinder-cycles, spread {res.std_deg:.2f} deg): every angle, the pegging, net IMEP and MFB "
+            f"are off; set zero_deg = {new_zero:.1f} in the mapping's [angle] table and import again (or check it "
+            "with the indicating system's TDC setting)")
+
+
 #: A fired-cycle TDC that moves by more than this from the first engine cycles of a record to its last
 #: is warned about as a clock drift, deg (and by more than CLOCK_DRIFT_SIGMAS standard errors of the
 #: difference). Set before looking at data: both estimates share the estimator's bias (wall heat, blow-by),

@@ -367,3 +367,35 @@ def test_an_angle_mapping_on_a_file_it_cannot_read_says_which_files_it_reads(tmp
     err = capsys.readouterr().err
     assert "angle.tdms" in err and "not .tdms" in err and ".csv" in err and ".mf4" in err and "utf-8" not in err
     assert not (tmp_path / "a.mcap").exists()
+
+
+@pytest.mark.parametrize(("engine", "file_tdc_deg"), [("4cyl", 25.0), ("4cyl", 360.0), ("6cyl", -30.0),
+                                                      ("3cyl", 0.0), ("6cyl", 0.0)])
+def test_an_exports_zero_is_checked_against_its_fired_cycles(root, capsys, engine, file_tdc_deg):
+    """An export whose firing TDC of cylinder 1 lies at ``file_tdc_deg`` of its angle, mapped with
+    zero_deg = 0 (the default; the user did not know): `process` names the zero_deg to set, found from
+    the fired cycles to within 0.5 deg (also a zero off by the gas-exchange TDC's 360 deg, beyond the
+    fit's range), and the bad pegging that follows is not blamed on the sensor; a right zero is not
+    warned about (3, 4 and 6 cylinders, polytropic and absolute pegging)."""
+    cp, cm, tdc, rpm = _time_domain(root, engine)
+    n_cyl = len(tdc)
+    cycles, theta, p = _export(cp, 1.0, file_tdc_deg)
+    tag = f"zero{engine}{file_tdc_deg:g}"
+    path = root / f"{tag}.csv"
+    _write_long(path, cycles, theta, p)
+    extra = {"4cyl": ENGINE4, "6cyl": ENGINE6, "3cyl": ""}[engine]
+    (root / f"{tag}.toml").write_text(_mapping(n_cyl, speed=rpm) + extra)
+    raw = root / f"{tag}.mcap"
+    assert main(["import", str(path), "--map", str(root / f"{tag}.toml"), "-o", str(raw), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["process", str(raw), "-o", str(root / f"{tag}_p.mcap"), "--step", "0.1"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    if file_tdc_deg == 0.0:
+        assert "zero_deg" not in out
+        return
+    import re
+
+    said = re.search(r"set zero_deg = (-?[0-9.]+) in the mapping's \[angle\] table", out)
+    assert said is not None, out
+    assert abs((float(said.group(1)) - file_tdc_deg + 360.0) % 720.0 - 360.0) < 0.5
+    assert "intake BDC" not in out  # the pegging's warning follows from the zero: not said beside it
