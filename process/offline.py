@@ -284,7 +284,9 @@ def process_recording(src: str | Path, dst: str | Path, *,
     check_tdc_offset : bool
         Compare the TDC offset processed with (a stated one) with the fired-cycle estimate of the
         first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
-        the file): a warning in the summary when they disagree.
+        the file; for an angle-domain export its ``zero_deg``,
+        :func:`~crankpress.process.tdc.angle_zero_warning`): a warning in the summary when they
+        disagree.
     overlap : bool
         Read in a reader thread and write in a writer thread beside the processing
         (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
