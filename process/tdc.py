@@ -891,6 +891,43 @@ def _binned_median(bin_of: np.ndarray, values: np.ndarray, n_bins: int) -> np.nd
     return out
 
 
+def _folded_peak_deg(theta_deg: np.ndarray, p_bar: np.ndarray, tdc0_deg: float, step_deg: float) -> float | None:
+    """The angle of the peak of the median cycle of one cylinder's record (``p_bar`` at ``theta_deg``,
+    folded every 720 deg from its nominal firing TDC ``tdc0_deg``) after that TDC, deg (0..720); None
+    without a finite sample."""
+    per_cycle = int(round(CYCLE_DEG / step_deg))
+    k = np.rint(np.mod(theta_deg - tdc0_deg, CYCLE_DEG) / step_deg).astype(np.int64) % per_cycle
+    ok = np.isfinite(p_bar)
+    if not ok.any():
+        return None
+    folded = _binned_median(k[ok], p_bar[ok], per_cycle)
+    if not np.isfinite(folded).any():
+        return None
+    return float(np.nanargmax(folded)) * step_deg
+
+
+#: A fired record whose median peaks put the TDC further than this from where its frame does is pegged
+#: again about the TDC they put it at before the fired fit (:func:`find_fired_tdc_offset`), deg. Set
+#: before looking at data: the processing pegged it in its own frame (the polytropic fit 100 to 30 deg
+#: before TDC), and a frame 20 deg off reaches within 10 deg of the TDC, into combustion, so that the
+#: apparent heat release starts at once and every cycle is rejected (a tooth wheel's gap can lie
+#: anywhere: a frame 78 deg off rejected 459 of 470 cylinder-cycles as "combustion too early").
+REPEG_SHIFT_DEG = 20.0
+
+
+def _rough_tdc_shift_deg(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
+                         cylinders: Sequence[int] | None) -> float | None:
+    """How far after its nominal place the firing TDC lies, roughly: the median over the columns of
+    10 deg before the peak of each cylinder's median cycle, deg (in (-360, 360]); None without one."""
+    theta = step_deg * (first_index + np.arange(p_bar.shape[0]))
+    shifts = []
+    for col, cyl in enumerate(cylinders or range(1, p_bar.shape[1] + 1)):
+        x_pk = _folded_peak_deg(theta, p_bar[:, col], geom.firing_tdc_deg[cyl - 1], step_deg)
+        if x_pk is not None:
+            shifts.append(float(_wrap_360(x_pk - 10.0)))
+    return float(np.median(shifts)) if shifts else None
+
+
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                             cylinders: Sequence[int] | None = None,
                             steps_deg: tuple = (0.5, 0.1, 0.02)) -> FiredTdcResult:
@@ -916,21 +953,13 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
     n_classified = 0
     socs: list[float] = []
     rejected: list[tuple[int, int, str]] = []
-    per_cycle = int(round(CYCLE_DEG / step_deg))
     half = int(round(180.0 / step_deg))
     theta = step_deg * (first_index + np.arange(n))
     for col, cyl in enumerate(cyls):
         tdc0 = geom.firing_tdc_deg[cyl - 1]
-        # the median cycle, from the nominal TDC (phase psi in 0..720)
-        psi = np.mod(theta - tdc0, CYCLE_DEG)
-        k = np.rint(psi / step_deg).astype(np.int64) % per_cycle
-        ok = np.isfinite(p_bar[:, col])
-        if not ok.any():
+        x_pk = _folded_peak_deg(theta, p_bar[:, col], tdc0, step_deg)
+        if x_pk is None:
             continue
-        folded = _binned_median(k[ok], p_bar[ok, col], per_cycle)
-        if not np.isfinite(folded).any():
-            continue
-        x_pk = float(np.nanargmax(folded)) * step_deg  # peak after the nominal TDC, deg (0..720)
         guess = x_pk - 10.0  # fired: the peak lies some 5..20 deg after TDC
         k_first = math.ceil((theta[0] + 180.0 - tdc0 - guess) / CYCLE_DEG)
         k_last = math.floor((theta[-1] - 180.0 - tdc0 - guess) / CYCLE_DEG)
@@ -1023,8 +1052,11 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     if cont is None:
         raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                        f"revolution excluded{': ' + skipped[0] if skipped else ''})")
-    res = fired_tdc_from_pressure(config.geometry, *cont, cylinders=config.cylinders)
     first, step, p_bar = cont
+    shift = _rough_tdc_shift_deg(config.geometry, first, step, p_bar, config.cylinders)
+    fitted = p_bar if shift is None or not abs(shift) > REPEG_SHIFT_DEG else _repegged(
+        config.geometry, first, step, p_bar, config.cylinders, shift_deg=shift)
+    res = fired_tdc_from_pressure(config.geometry, first, step, fitted, cylinders=config.cylinders)
     res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
                                               config.cylinders)
     if res.channel_order is not None:
@@ -1128,19 +1160,20 @@ def _speed_at_tdcs_deg_s(geom: EngineGeometry, blocks: Sequence, kinematics: Seq
 
 
 def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray,
-              cylinders: Sequence[int] | None) -> np.ndarray:
+              cylinders: Sequence[int] | None, shift_deg: float = 0.0) -> np.ndarray:
     """``p_bar`` with every cylinder-cycle pegged again in a frame of its own: its TDC guessed 10 deg
-    before its peak (within 90 deg of the nominal TDC), a polytropic compression ``C V^-1.32 + dp``
-    fitted from 100 to 30 deg before it and ``dp`` taken off. The pegging of the processing was done
-    in the frame of the stated offset, and if that is wrong, so is its pegging, which makes the
-    apparent heat release start far too early (:func:`_soc_deg`) and rejects every cycle."""
+    before its peak (within 90 deg of the nominal TDC moved by ``shift_deg``), a polytropic compression
+    ``C V^-1.32 + dp`` fitted from 100 to 30 deg before it and ``dp`` taken off. The pegging of the
+    processing was done in the frame of the stated offset, and if that is wrong, so is its pegging,
+    which makes the apparent heat release start far too early (:func:`_soc_deg`) and rejects every cycle."""
     out = p_bar.copy()
     n, n_col = p_bar.shape
     theta = step_deg * (first_index + np.arange(n))
     for col, cyl in enumerate(cylinders or range(1, n_col + 1)):
         tdc0 = geom.firing_tdc_deg[cyl - 1]
-        for k in range(math.floor((theta[0] - tdc0) / CYCLE_DEG), math.ceil((theta[-1] - tdc0) / CYCLE_DEG) + 1):
-            c = tdc0 + CYCLE_DEG * k
+        for k in range(math.floor((theta[0] - tdc0 - shift_deg) / CYCLE_DEG),
+                       math.ceil((theta[-1] - tdc0 - shift_deg) / CYCLE_DEG) + 1):
+            c = tdc0 + shift_deg + CYCLE_DEG * k
             near = np.flatnonzero(np.abs(theta - c) <= 90.0)
             if near.size < 2 or not np.all(np.isfinite(p_bar[near, col])):
                 continue

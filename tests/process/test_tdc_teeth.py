@@ -24,7 +24,13 @@ OTHER = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "co
 CASES = {"f60": (-1.5, "60-2", "can_frames", 1200.0, 15.0, {}, False),
          "f3621": (0.7, "36-2-1", "sampled_wheel", 2000.0, 30.0, OTHER, False),
          "f36": (20.0, "36-1", "can_frames", 1500.0, 8.0, OTHER, False),
-         "m60": (20.0, "60-2", "sampled_wheel", 1500.0, 0.0, OTHER, True)}
+         "m60": (20.0, "60-2", "sampled_wheel", 1500.0, 0.0, OTHER, True),
+         # the gap far from TDC (as on most wheels): the processing's pegging in the wheel frame lies in
+         # combustion, and every cycle was rejected ("combustion too early") before the fired fit pegged
+         # each cycle again where its peaks put the TDC
+         "f60far": (150.0, "60-2", "can_frames", 1400.0, 20.0, {}, False),
+         "f3621far": (-100.0, "36-2-1", "sampled_wheel", 2200.0, 25.0, OTHER, False),
+         "m3621far": (115.0, "36-2-1", "sampled_wheel", 1300.0, 0.0, OTHER, True)}
 TIMER_HZ = 10e6
 
 
