@@ -104,6 +104,7 @@ class TaskResult:
     notes: list = field(default_factory=list)  # warnings of its processing
     peak_rss_mb: float = 0.0  # the worker process's peak resident memory so far, MB
     source_sha256: str = ""  # of the recording (processed or skipped; "" when left out)
+    stored_warnings: int = 0  # warnings of the whole run stored in its derived file (processed or skipped)
 
 
 @dataclass
@@ -123,6 +124,8 @@ class BatchSummary:
     peak_rss_mb: float = 0.0  # the largest peak resident memory a worker reported, MB
     rows: int = 0  # rows written into the campaign table this run
     same_file: list = field(default_factory=list)  # tuples of the inputs (2 or more) that are one file's bytes
+    #: (derived Path, how many, skipped) of every recording whose derived file stores warnings of its run
+    stored_warnings: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -254,7 +257,7 @@ def process_task(job: BatchJob) -> TaskResult:
     from ..recording.info import read_info
     from .cycle_table import cycle_table, write_partition
     from .derived import sha256_of
-    from .offline import figure_warnings, process_file, refuse_unusable
+    from .offline import figure_warnings, process_file, refuse_unusable, warning_lines
 
     start = time.perf_counter()
     made_by = read_info(job.src).output_of  # a file processed in place, matched by "**/*.mcap"
@@ -266,7 +269,7 @@ def process_task(job: BatchJob) -> TaskResult:
     previous = _read_manifest(mpath)
     if not job.force and up_to_date(job, sha, previous):
         return TaskResult(job.key, job.src, "skipped", time.perf_counter() - start, peak_rss_mb=_peak_rss_mb(),
-                          source_sha256=sha)
+                          source_sha256=sha, stored_warnings=len(read_info(job.derived).stored_warnings))
     for p in (job.derived, job.predicted):
         if p is not None and p.exists() and not _is_ours(p, sha, previous, job.out):
             raise BatchError(f"{p} exists and is not an output of crankpress batch for {job.src}; crankpress never "
@@ -283,7 +286,8 @@ def process_task(job: BatchJob) -> TaskResult:
     refusal = refuse_unusable(summary, job.src)
     if refusal is not None:
         raise BatchError(refusal.removeprefix("error: "))
-    notes += [n for n in (summary.tdc_note, *(f"warning: {w}" for w in summary.warnings)) if n]
+    stored = warning_lines(summary)  # as `process` prints them, and as the derived file stores them
+    notes += [n for n in (summary.tdc_note, *(f"warning: {w}" for w in stored)) if n]
     notes += figure_warnings(summary)  # as `process` prints them: clipped cylinders, flags, a COV no spread
     outputs = [job.derived]
     if job.model is not None and job.predicted is not None and job.predict is not None:
@@ -301,7 +305,7 @@ def process_task(job: BatchJob) -> TaskResult:
         rows = table.num_rows
     _write_json_atomic(mpath, manifest_of(job, sha, outputs))
     return TaskResult(job.key, job.src, "processed", time.perf_counter() - start, rows,
-                      [n for n in notes if n.startswith("warning")], _peak_rss_mb(), sha)
+                      [n for n in notes if n.startswith("warning")], _peak_rss_mb(), sha, len(stored))
 
 
 # ---- the cluster ----
@@ -554,6 +558,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                         summary.rows += res.rows
                     if res.source_sha256:
                         by_sha.setdefault(res.source_sha256, []).append(job.src)
+                    if res.stored_warnings:
+                        summary.stored_warnings.append((job.derived, res.stored_warnings, res.status == "skipped"))
                     for n in res.notes:
                         summary.notes[n] = summary.notes.get(n, 0) + 1
                     summary.peak_rss_mb = max(summary.peak_rss_mb, res.peak_rss_mb)
@@ -577,6 +583,8 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
     summary.processed.sort(key=order.__getitem__)
     summary.skipped.sort(key=order.__getitem__)
     summary.left_out.sort(key=lambda f: order[f[0]])
+    derived_of = {job.derived: job.src for job in jobs}
+    summary.stored_warnings.sort(key=lambda w: order[derived_of[w[0]]])
     summary.same_file = sorted((tuple(sorted(paths, key=order.__getitem__)) for paths in by_sha.values()
                                 if len(paths) > 1), key=lambda names: order[names[0]])
     write_failures([(str(p), r.splitlines()[0]) for p, r in summary.failed], out)
@@ -691,6 +699,11 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
         lines.append(f"  peak memory of a worker {s.peak_rss_mb:.0f} MB")
     for note, n in sorted(s.notes.items(), key=lambda kv: -kv[1]):
         lines.append(f"  {n} of {plural(len(s.processed), 'recording')}: {note}")
+    if s.stored_warnings:
+        lines.append("  warnings of a recording's run, stored in its derived file (`crankpress info FILE` shows "
+                     "them):")
+        lines.extend(f"    {path}: {plural(n, 'warning')}" + (" (up to date, not processed again)" if skipped else "")
+                     for path, n, skipped in s.stored_warnings)
     for names in s.same_file:
         lines.append(f"  the same file (one SHA-256) under {len(names)} names, so the table holds its cycles "
                      f"{len(names)} times (the rows share source_sha256; keep one name): "

@@ -12,12 +12,13 @@ serialising and compressing in a writer thread unless told otherwise.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from .. import __version__
 from ..background import Behind
 from ..recording.blocks import Block
+from ..recording.info import WARNINGS_SECTION
 from ..recording.recorder import Recorder
 from .calibration import UNCALIBRATED_PREFIX, nominal_marks_source
 from .pipeline import PipelineConfig
@@ -147,9 +148,14 @@ def open_derived(path: str | Path, config: PipelineConfig, *, source_metadata: d
 
 def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConfig, *, source: str | Path,
                   source_metadata: dict, overwrite: bool = False, provenance: dict | None = None,
-                  source_sha256: str | None = None, overlap: bool = True) -> None:
+                  source_sha256: str | None = None, overlap: bool = True,
+                  warnings: Callable[[], list[str]] | None = None) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source`` (its SHA-256
     ``source_sha256``, when the caller has it already; else read here).
+
+    ``warnings`` is called once every block is written, before the file is finished: the warnings of
+    the whole run (known only then), stored in the section
+    :data:`~crankpress.recording.info.WARNINGS_SECTION` after the data (``[]``: none).
 
     With ``overlap``, the blocks are serialised, chunked and compressed in a writer thread, in
     batches of :data:`WRITE_BATCH_BLOCKS`, at most :data:`WRITE_BEHIND_BATCHES` batches behind the
@@ -175,18 +181,25 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
         if not overlap:
             for d in blocks:
                 out.write(d)
-            return
+        else:
+            _write_behind(out, blocks)
+        if warnings is not None:
+            out.add_final_metadata(WARNINGS_SECTION, [str(w) for w in warnings()])
 
-        def write(batch: list[Block]) -> None:  # in the writer thread
-            for d in batch:
-                out.write(d)
 
-        with Behind(write, WRITE_BEHIND_BATCHES, name="crankpress-writer") as writer:
-            batch: list[Block] = []
-            for d in blocks:
-                batch.append(d)
-                if len(batch) == WRITE_BATCH_BLOCKS:
-                    writer.put(batch)
-                    batch = []
-            if batch:
+def _write_behind(out: Recorder, blocks: Iterable[Block]) -> None:
+    """Write ``blocks`` to ``out`` in a writer thread (:func:`write_derived` with ``overlap``)."""
+
+    def write(batch: list[Block]) -> None:  # in the writer thread
+        for d in batch:
+            out.write(d)
+
+    with Behind(write, WRITE_BEHIND_BATCHES, name="crankpress-writer") as writer:
+        batch: list[Block] = []
+        for d in blocks:
+            batch.append(d)
+            if len(batch) == WRITE_BATCH_BLOCKS:
                 writer.put(batch)
+                batch = []
+        if batch:
+            writer.put(batch)

@@ -320,7 +320,7 @@ def _header_comment(info: RecordingInfo, metadata: dict, src: Path, sha256: str)
     ET.SubElement(root, "TX").text = json.dumps(doc, sort_keys=True, allow_nan=True)
     common = ET.SubElement(root, "common_properties")
     props = {"source_file": src.name, "source_sha256": sha256, "exported_by": doc["exported_by"]}
-    props.update({k: json.dumps(metadata[k], sort_keys=True) for k in ("engine", "test_point", "provenance")
+    props.update({k: json.dumps(metadata[k], sort_keys=True) for k in ("engine", "test_point", "provenance", "warnings")
                   if k in metadata})
     for name, value in props.items():
         ET.SubElement(common, "e", name=name).text = str(value)

@@ -333,13 +333,20 @@ def process_recording(src: str | Path, dst: str | Path, *,
     sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
     check = check_tdc_offset and config.tdc_offset_deg is not None
     kept = (sample,) if config.with_pressure else ()
+
+    def run_warnings() -> list[str]:  # once the chain is through, before the file is finished: stored in it
+        if config.with_pressure:
+            summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check,
+                                                    adc_clock_ppm=adc_clock_ppm))
+        return warning_lines(summary)
+
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *kept)),
                       config, source=src,
                       source_metadata=source_metadata, overwrite=overwrite, source_sha256=source_sha256,
                       provenance={"engine": note, **({SOURCE_DURATION_KEY: duration} if duration is not None else {}),
                                   **adc.provenance()},
-                      overlap=overlap)
+                      overlap=overlap, warnings=run_warnings)
     except FiringTdcError as exc:  # holes from excluded revolutions: say what to change for this source
         if not summary.advice or "hole-free" not in str(exc):
             raise
@@ -352,11 +359,16 @@ def process_recording(src: str | Path, dst: str | Path, *,
         close_runs = getattr(runs, "close", None)
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
-    if config.with_pressure:
-        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check,
-                                                adc_clock_ppm=adc_clock_ppm))
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def warning_lines(s: ProcessSummary) -> list[str]:
+    """The warnings of the whole run (:attr:`ProcessSummary.warnings`) in the words :func:`format_summary`
+    prints them after ``warning: `` (with the source's advice where a wheel lost its synchronisation):
+    what a derived file stores (:data:`~crankpress.recording.info.WARNINGS_SECTION`), ``info`` shows
+    and ``batch`` counts."""
+    return [w + (f"; {s.advice}" if s.advice and "synchronised" in w else "") for w in s.warnings]
 
 
 def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
@@ -879,8 +891,7 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if s.phase:
         lines.append("  " + s.phase)
-    for w in s.warnings:
-        lines.append(f"  warning: {w}" + (f"; {s.advice}" if s.advice and "synchronised" in w else ""))
+    lines.extend(f"  warning: {w}" for w in warning_lines(s))
     if s.excluded_revolutions:
         lines.append(f"  {plural(len(s.excluded_revolutions), 'revolution')} excluded, "
                      f"e.g. {s.excluded_revolutions[0]}")

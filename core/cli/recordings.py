@@ -114,7 +114,7 @@ def run_info(args: argparse.Namespace) -> int:
             raise RecordingError(f"{res.summary_line()}; recover it with "
                                  f"`crankpress recover {shell_word(args.file)} -o FIXED.mcap`")
         verified = len(res.chunks)
-    from ..recording.info import RecordingInfo, is_motored
+    from ..recording.info import WARNINGS_SECTION, RecordingInfo, is_motored
     from ..wording import fit, plural, seconds
 
     rec = open_recording(args.file)
@@ -185,6 +185,11 @@ def run_info(args: argparse.Namespace) -> int:
         print("misfires from the crank kinematics:")
         print("\n".join(fit(line) for line in misfire_lines([b for _, _, b in rec.iter_messages(["/derived/misfire"])
                                                           if isinstance(b, MisfireCheck)], burnt)))
+    warnings = rinfo.stored_warnings
+    if warnings:  # the warnings of the run that wrote it (process), as it printed them
+        print(f"warnings of its processing ({plural(len(warnings), 'warning')}, as `crankpress process` "
+              "printed them):")
+        print("\n".join(fit(f"  warning: {w}") for w in warnings))
     if attachments:
         print("attachments:")
         for name, (media, data) in attachments.items():
@@ -193,6 +198,9 @@ def run_info(args: argparse.Namespace) -> int:
     for section, value in rec.metadata.items():
         if section == "simulator":
             print(f"  {section}: (full simulator configuration; crankpress info --json shows it)")
+            continue
+        if section == WARNINGS_SECTION:  # shown above, whole
+            print(f"  {section}: {plural(len(warnings), 'line')} (shown above)" if warnings else f"  {section}: none")
             continue
         print(f"  {section}:")
         print("\n".join(_fmt_section(value)))

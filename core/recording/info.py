@@ -32,7 +32,7 @@ __all__ = ["RecordingKind", "RecordingInfo", "AngleAxis", "ANGLE_SECTION", "read
            "CYLINDER_CHANNEL", "MANIFOLD_CHANNEL", "EXHAUST_CHANNEL", "ADC_TOPIC", "ENCODER_TOPICS", "TOOTH_PREFIX",
            "RAW_PREFIX", "MODEL_PREFIX", "PREDICTED_MERGED_TOPIC", "PREDICTED_CYCLES_TOPIC",
            "EVENTS_TOPIC", "OUTSIDE_VALIDITY_KIND", "IMPLAUSIBLE_KIND",
-           "SOURCE_DURATION_KEY", "block_span_s", "missing_data"]
+           "SOURCE_DURATION_KEY", "WARNINGS_SECTION", "block_span_s", "missing_data"]
 
 #: Cylinder pressure channel names: ``p_cyl<N>``, N the 1-based cylinder number.
 CYLINDER_CHANNEL = re.compile(r"^p_cyl([1-9][0-9]*)$")
@@ -76,6 +76,10 @@ IMPLAUSIBLE_KIND = "implausible_reconstruction"
 #: Key of a processed file's ``provenance`` (or, processed live, a section written at its end) that
 #: holds the duration of the raw recording it was derived from, s.
 SOURCE_DURATION_KEY = "source_duration_s"
+#: The metadata section of a processed file (written after its data, when the run is over) that holds
+#: the warnings of the whole run as ``process`` printed them (without ``warning: ``): a list of strings,
+#: ``[]`` when there were none; a file processed before crankpress stored them has no such section.
+WARNINGS_SECTION = "warnings"
 _ENCODER_PREFIX = "/raw/encoder/"
 
 
@@ -376,6 +380,26 @@ class RecordingInfo:
         if not spans:
             return None
         return max(last for _, last in spans) - min(first for first, _ in spans)
+
+    @property
+    def stored_warnings(self) -> list[str]:
+        """The warnings of the run that wrote the file (its :data:`WARNINGS_SECTION`), in the words
+        ``process`` printed them; empty when there were none or the file does not store them
+        (processed before crankpress stored them, or live).
+
+        Raises
+        ------
+        ValueError
+            The section is not a list of strings (names the file).
+        """
+        stored = self.metadata.get(WARNINGS_SECTION)
+        if stored is None:
+            return []
+        if not isinstance(stored, list) or not all(isinstance(w, str) for w in stored):
+            raise ValueError(f"{self.name}: metadata section {WARNINGS_SECTION!r} is not a list of strings "
+                             f"({type(stored).__name__}); crankpress writes one line per warning there: process "
+                             "the raw recording again to rewrite it")
+        return list(stored)
 
     @property
     def is_processed(self) -> bool:
