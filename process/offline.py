@@ -252,7 +252,10 @@ def process_recording(src: str | Path, dst: str | Path, *,
     ``tdc_offset_deg`` (the first tooth after the gap lies that many deg after the firing
     TDC of cylinder 1), else the wheel frame. The chain is configured by
     :meth:`~crankpress.process.pipeline.PipelineConfig.for_recording`. The derived file's
-    metadata and provenance are those of :func:`~crankpress.process.derived.derived_metadata`.
+    metadata and provenance are those of :func:`~crankpress.process.derived.derived_metadata`; the
+    warnings of the whole run (:attr:`ProcessSummary.warnings`, the checks of :func:`pressure_checks`
+    among them, as :func:`warning_lines`) are stored after its data, in the section
+    :data:`~crankpress.recording.info.WARNINGS_SECTION`.
 
     Parameters
     ----------
@@ -285,8 +288,8 @@ def process_recording(src: str | Path, dst: str | Path, *,
         Compare the TDC offset processed with (a stated one) with the fired-cycle estimate of the
         first cycles (:func:`~crankpress.process.tdc.stated_offset_warning`, no further pass over
         the file; for an angle-domain export its ``zero_deg``,
-        :func:`~crankpress.process.tdc.angle_zero_warning`): a warning in the summary when they
-        disagree.
+        :func:`~crankpress.process.tdc.angle_zero_warning`): a warning in the summary (and the
+        derived file) when they disagree.
     overlap : bool
         Read in a reader thread and write in a writer thread beside the processing
         (:func:`raw_runs`, :func:`~crankpress.process.derived.write_derived`); False: all in
