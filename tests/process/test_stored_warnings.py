@@ -156,3 +156,17 @@ def test_batch_counts_them_per_recording_also_when_up_to_date(drifting, tmp_path
     text = format_batch_summary(s, out)
     assert "stored in its derived file (`crankpress info FILE` shows them)" in text
     assert f"{job.derived}: 2 warnings (up to date, not processed again)" in " ".join(text.split())
+
+
+def test_the_mdf4_export_carries_them(drifting, tmp_path):
+    from asammdf import MDF
+
+    from crankpress.process.mdf_export import export_mdf4
+
+    _, out, summary = drifting
+    export_mdf4(out, tmp_path / "out.mf4")
+    with MDF(tmp_path / "out.mf4") as mdf:
+        header = json.loads(mdf.header.description)
+        comment = mdf.header.comment
+    assert header["metadata"][WARNINGS_SECTION] == warning_lines(summary)
+    assert '<e name="warnings">' in comment  # common_properties, shown by CANape and the asammdf GUI
