@@ -181,14 +181,17 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
         if not overlap:
             for d in blocks:
                 out.write(d)
+            found = None if warnings is None else warnings()
         else:
-            _write_behind(out, blocks)
-        if warnings is not None:
-            out.add_final_metadata(WARNINGS_SECTION, [str(w) for w in warnings()])
+            found = _write_behind(out, blocks, warnings)
+        if found is not None:
+            out.add_final_metadata(WARNINGS_SECTION, [str(w) for w in found])
 
 
-def _write_behind(out: Recorder, blocks: Iterable[Block]) -> None:
-    """Write ``blocks`` to ``out`` in a writer thread (:func:`write_derived` with ``overlap``)."""
+def _write_behind(out: Recorder, blocks: Iterable[Block],
+                  warnings: Callable[[], list[str]] | None = None) -> list[str] | None:
+    """Write ``blocks`` to ``out`` in a writer thread (:func:`write_derived` with ``overlap``); the
+    result of ``warnings``, called once the last block is handed on, while the writer still writes."""
 
     def write(batch: list[Block]) -> None:  # in the writer thread
         for d in batch:
@@ -203,3 +206,4 @@ def _write_behind(out: Recorder, blocks: Iterable[Block]) -> None:
                 batch = []
         if batch:
             writer.put(batch)
+        return None if warnings is None else warnings()
