@@ -1,9 +1,10 @@
 """What processing takes differently from a recording's own ADC metadata, applied to its analogue blocks
-as they are read (:func:`~crankpress.process.offline.read_blocks`, the one place raw blocks enter the
-chain offline): the ADC's clock against the counters' (``--adc-clock-ppm``, what
-:func:`~crankpress.process.tdc.clock_drift_warning` measures) and the scaling of the channels an engine
-description states (``[sensors.<channel>] unit_per_volt``, ``unit_offset``: a sensor's sensitivity from
-its calibration sheet, docs/engine.md).
+as they enter the chain (:meth:`AdcCorrection.correct`: offline in
+:func:`~crankpress.process.offline.read_blocks`, the one place raw blocks enter it, live in
+:class:`~crankpress.process.pipeline.LivePipeline`, ``record --process``): the ADC's clock against the
+counters' (``--adc-clock-ppm``, what :func:`~crankpress.process.tdc.clock_drift_warning` measures) and
+the scaling of the channels an engine description states (``[sensors.<channel>] unit_per_volt``,
+``unit_offset``: a sensor's sensitivity from its calibration sheet, docs/engine.md).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 from ..recording import blocks as B
 
@@ -20,6 +21,8 @@ if TYPE_CHECKING:
     from ..recording.info import RecordingInfo
 
 __all__ = ["ADC_CLOCK_PPM_MAX", "AdcCorrection", "adc_clock_problem", "adc_correction"]
+
+_Block = TypeVar("_Block")
 
 #: The largest ADC clock error taken, ppm (1 %): quartz crystals are off by tens of ppm, a rate rounded
 #: where it was entered by up to a few thousand; beyond this the stated sample rate is wrong, and it is
@@ -60,6 +63,15 @@ class AdcCorrection:
         if self.clock_ppm:
             rate_hz = block.sample_rate_hz * (1.0 + 1e-6 * self.clock_ppm)
             block = replace(block, sample_rate_hz=rate_hz, time_s=block.first_sample / rate_hz)
+        return block
+
+    def correct(self, block: _Block) -> _Block:
+        """``block`` as the chain takes it: an analogue block :meth:`apply`'d when anything is replaced, any
+        other block (and every block when nothing is) as it is; the one rule of the offline read
+        (:func:`~crankpress.process.offline.read_blocks`) and of the live chain
+        (:class:`~crankpress.process.pipeline.LivePipeline`)."""
+        if self and isinstance(block, B.AnalogBlock):
+            return self.apply(block)  # type: ignore[return-value]  # an AnalogBlock for an AnalogBlock
         return block
 
     def provenance(self) -> dict:

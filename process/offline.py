@@ -194,9 +194,7 @@ def read_blocks(rec: Recording, topics: Iterable[str], *, adc: AdcCorrection | N
     for topic, _, block in rec.iter_messages(topics):
         if not isinstance(block, B.Block):
             raise ValueError(f"{rec.path}: topic {topic}: {type(block).__name__} is not a crankpress block")
-        if adc and isinstance(block, B.AnalogBlock):
-            block = adc.apply(block)
-        yield block
+        yield adc.correct(block) if adc is not None else block
 
 
 def raw_runs(rec: Recording, topics: Iterable[str], *, overlap: bool = True,
@@ -305,9 +303,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     desc = engine if engine is not None else info.engine
     note = engine_note or engine_provenance(info, engine)
     adc = adc_correction(info, desc, adc_clock_ppm)
-    source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
-    if adc.scalings:
-        source_metadata["sensors"] = adc.sensors_metadata(info.metadata.get("sensors"))
+    source_metadata = derived_source_metadata(info, desc, config, adc)
     t0_ns, t1_ns = rec.time_range_ns()
     duration = info.duration_s  # the recording's one duration; the derived file stores it
     total = duration if duration is not None else (t1_ns - t0_ns) / 1e9
@@ -324,10 +320,7 @@ def process_recording(src: str | Path, dst: str | Path, *,
     # same output (chunk-size invariance) at a fraction of the per-call overhead
     runs = raw_runs(rec, raw, overlap=overlap, adc=adc)
     blocks = track_data(runs, bar, every_s=0.5)
-    from .tdc import PressureSample
-
-    sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
-    check = check_tdc_offset and config.tdc_offset_deg is not None and config.kind != "angle"
+    sample = pressure_sample(config)
     kept = (sample,) if config.with_pressure else ()
     try:
         write_derived(dst, run(blocks, config, listeners=(summary.add, *listeners, *kept)),
@@ -348,11 +341,42 @@ def process_recording(src: str | Path, dst: str | Path, *,
         close_runs = getattr(runs, "close", None)
         if close_runs is not None:  # stops the reader thread now, also when the run failed
             close_runs()
-    if config.with_pressure:
-        summary.warnings.extend(pressure_checks(config, info, sample, src, stated_offset=check,
+    summary.warnings.extend(end_of_run_warnings(config, info, sample, src, check_tdc_offset=check_tdc_offset,
                                                 adc_clock_ppm=adc_clock_ppm))
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def derived_source_metadata(info: RecordingInfo, desc: EngineDescription, config: PipelineConfig,
+                            adc: AdcCorrection) -> dict:
+    """The source metadata a derived recording of ``info``'s recording stores (``process`` and
+    ``record --process``): the recording's, with the engine as processed (:func:`engine_as_processed`
+    of ``desc``) and the channel scalings ``adc`` replaced (:meth:`AdcCorrection.sensors_metadata`)."""
+    source_metadata = {**info.metadata, "engine": engine_as_processed(desc, config)}
+    if adc.scalings:
+        source_metadata["sensors"] = adc.sensors_metadata(info.metadata.get("sensors"))
+    return source_metadata
+
+
+def pressure_sample(config: PipelineConfig) -> Any:
+    """The :class:`~crankpress.process.tdc.PressureSample` a run with ``config`` keeps for
+    :func:`end_of_run_warnings` (a listener of the chain; given nothing to keep without pressure)."""
+    from .tdc import PressureSample
+
+    return PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
+
+
+def end_of_run_warnings(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
+                        check_tdc_offset: bool, adc_clock_ppm: float = 0.0) -> list[str]:
+    """The warnings of the checks at the end of a run, offline (:func:`process_recording`) and live
+    (``record --process``) alike: :func:`pressure_checks` of ``sample`` (:func:`pressure_sample`, a
+    listener of the chain) when the pressure was processed, the stated TDC offset checked with
+    ``check_tdc_offset`` when one was processed with (not an angle-domain export); none without pressure.
+    ``src``: the raw recording (named in the commands the warnings advise)."""
+    if not config.with_pressure:
+        return []
+    stated = check_tdc_offset and config.tdc_offset_deg is not None and config.kind != "angle"
+    return pressure_checks(config, info, sample, src, stated_offset=stated, adc_clock_ppm=adc_clock_ppm)
 
 
 def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
@@ -862,8 +886,7 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  misfires from the crank kinematics: {MOTORED_NOT_RATED}")
     if s.phase:
         lines.append("  " + s.phase)
-    for w in s.warnings:
-        lines.append(f"  warning: {w}" + (f"; {s.advice}" if s.advice and "synchronised" in w else ""))
+    lines.extend(warning_line(w, s.advice) for w in s.warnings)
     if s.excluded_revolutions:
         lines.append(f"  {plural(len(s.excluded_revolutions), 'revolution')} excluded, "
                      f"e.g. {s.excluded_revolutions[0]}")
@@ -873,6 +896,12 @@ def format_summary(s: ProcessSummary) -> str:
         lines.append(f"  {plural(len(s.skipped_cycles), 'cylinder-cycle')} skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
     return "\n".join(fit(line) for line in lines)
+
+
+def warning_line(warning: str, advice: str = "") -> str:
+    """A run's warning as the summaries print it (``process``, ``record --process``), ``advice``
+    (:func:`exclusion_advice`) added to a warning that the crank could not be synchronised."""
+    return f"  warning: {warning}" + (f"; {advice}" if advice and "synchronised" in warning else "")
 
 
 def flag_meanings() -> dict:

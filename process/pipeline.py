@@ -56,6 +56,7 @@ from ..recording.info import (
     RecordingInfo,
     is_motored,
 )
+from .adc import AdcCorrection
 from .angle_domain import angle_steps_deg, angle_stream, keep_block
 from .calibration import EncoderCalibration
 from .cam import CamConfig, CamState, cam_edges, cam_from_metadata, cam_phase_deg, cam_revolutions
@@ -786,8 +787,10 @@ def _emit(out: list, listeners: Sequence[Callable[[B.Block], object]]) -> list:
 class LivePipeline:
     """The chain as a recorder listener, pushed one raw block at a time (``record --process``).
 
-    The same :func:`pipeline_step` / :func:`pipeline_flush` as :func:`run`, so the derived
-    blocks equal those of processing the finished file.
+    The same :func:`pipeline_step` / :func:`pipeline_flush` as :func:`run`, and the same
+    correction of the analogue blocks as the offline read (:meth:`AdcCorrection.correct
+    <crankpress.process.adc.AdcCorrection.correct>`), so the derived blocks equal those of
+    processing the finished file.
 
     Parameters
     ----------
@@ -795,6 +798,10 @@ class LivePipeline:
     sinks : sequence of callables
         Each gets every derived block as soon as it is complete (a derived-file
         recorder's ``write``, a viewer listener, ...).
+    adc : AdcCorrection, optional
+        What the chain takes differently from the recording's ADC metadata (the channel scalings
+        of an engine description's ``[sensors]``, :func:`~crankpress.process.adc.adc_correction`);
+        the raw blocks the recorder writes are not changed.
 
     Attributes
     ----------
@@ -802,9 +809,11 @@ class LivePipeline:
         Derived blocks handed on so far, by type name.
     """
 
-    def __init__(self, config: PipelineConfig, sinks: Iterable[Callable[[B.Block], object]] = ()) -> None:
+    def __init__(self, config: PipelineConfig, sinks: Iterable[Callable[[B.Block], object]] = (),
+                 adc: AdcCorrection | None = None) -> None:
         self.state = pipeline_init(config)
         self.sinks = list(sinks)
+        self.adc = adc
         self.counts: dict[str, int] = {}
 
     def _hand_on(self, out: list) -> None:
@@ -814,6 +823,8 @@ class LivePipeline:
 
     def __call__(self, block: object) -> None:
         """Feed one raw block (the recorder calls this for every block it writes)."""
+        if self.adc is not None:
+            block = self.adc.correct(block)
         self.state, out = pipeline_step(self.state, block)
         self._hand_on(out)
 

@@ -224,15 +224,24 @@ def _make_source(args: argparse.Namespace) -> Source:
 
 def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                      viewer_listeners: Iterable[Callable[[Any], object]],
-                     extra: dict | None = None) -> tuple[LivePipeline, Recorder, ResultsCanSink | None]:
+                     extra: dict | None = None
+                     ) -> tuple[LivePipeline, Recorder, ResultsCanSink | None, Callable[[Path], list[str]]]:
     """The pipeline as a listener writing a derived recording beside the raw one (and, with
-    ``--results-can``, sending every cycle's results on CAN)."""
+    ``--results-can``, sending every cycle's results on CAN), and the checks of the end of the run.
+
+    As ``crankpress process`` of the raw file with the same ``--engine``: the ADC blocks the chain sees
+    are corrected by the description's ``[sensors]`` scalings (:func:`~crankpress.process.adc.adc_correction`,
+    said at once as ``process`` says it), the derived file stores them, and the last element of the
+    tuple, given the raw recording's path once the pipeline is finished, gives the warnings of
+    :func:`~crankpress.process.offline.end_of_run_warnings` (channel order, pegging at intake BDC, the
+    stated TDC offset, the ADC's clock)."""
+    from ..process.adc import adc_correction
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
-    from ..process.offline import engine_as_processed
+    from ..process.offline import derived_source_metadata, end_of_run_warnings, pressure_sample
     from ..process.pipeline import LivePipeline, PipelineConfig
     from ..recording.info import RecordingInfo
-    from .engine import warn_default_engine
+    from .engine import engine_override, warn_default_engine
 
     info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
     from ..process.offline import check_calibration_options
@@ -241,6 +250,11 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
+    stated = engine_override(args)  # its [sensors] are not in the recording's metadata
+    adc = adc_correction(info, stated if stated is not None else info.engine,
+                         stated=f"--engine {args.engine}" if stated is not None else "the recording's engine")
+    for line in adc.notes:
+        print(line)
     from ..recording.output import incomplete_path
     from .can_results import open_results_sink, refuse_without_pressure
 
@@ -249,10 +263,10 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
 
     path = processed_path(out)
     try:
-        derived = open_derived(path, config, source_metadata={**info.metadata,
-                                                             "engine": engine_as_processed(info.engine, config)},
+        derived = open_derived(path, config, source_metadata=derived_source_metadata(info, info.engine, config, adc),
                                source_name=out.name, overwrite=args.overwrite, inputs=_record_inputs(args),
-                               keep_partial_as=incomplete_path(path), provenance={"engine": info.engine_note})
+                               keep_partial_as=incomplete_path(path),
+                               provenance={"engine": info.engine_note, **adc.provenance()})
     except BaseException:
         if results is not None:
             results.close()
@@ -260,9 +274,14 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     from .viewer import attach_combustion
 
     attach_combustion(viewer_listeners, config.geometry, config.metrics)
+    sample = pressure_sample(config)
     sinks: list[Callable[[Any], object]] = [derived.write, *([results] if results is not None else []),
-                                            *viewer_listeners]
-    return LivePipeline(config, sinks=sinks), derived, results
+                                            *viewer_listeners, *([sample] if config.with_pressure else [])]
+
+    def checks(raw: Path) -> list[str]:  # the stated TDC offset is checked: record never estimates one
+        return end_of_run_warnings(config, info, sample, raw, check_tdc_offset=True)
+
+    return LivePipeline(config, sinks=sinks, adc=adc), derived, results, checks
 
 
 
@@ -313,13 +332,15 @@ def run_record(args: argparse.Namespace) -> int:
     live: LivePipeline | None = None
     derived: Recorder | None = None
     results: ResultsCanSink | None = None
+    checks: Callable[[Path], list[str]] | None = None
+    warned: list[str] = []
     try:  # refused before recording (the engine, the --encoder, the results bus): nothing left behind
         extra = {} if args.source == "sim" else _engine_metadata(args, source)
         viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
                                  teeth=kind is not None and kind.chain == "teeth")
         listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
         if getattr(args, "process", False):
-            live, derived, results = _live_processing(args, source, out, listeners, extra)
+            live, derived, results, checks = _live_processing(args, source, out, listeners, extra)
             listeners = [live]
     except BaseException:
         if viewer is not None:  # a --viewer save leaves no partial .rrd
@@ -338,6 +359,8 @@ def run_record(args: argparse.Namespace) -> int:
             # stages still held), and --results-can sends them
             live.finish()
             raw = out if stopped is None else (summary.kept_path or incomplete_path(out))
+            if checks is not None:  # those of `crankpress process` of the raw file, on the same cycles
+                warned = checks(raw)
             duration = read_info(raw).duration_s  # the raw recording's, stored in the processed file
             if duration is not None:
                 derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
@@ -373,6 +396,10 @@ def run_record(args: argparse.Namespace) -> int:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
         print(f"live processing wrote {derived.kept_path or derived.path}")
         print(fit(f"  {counts}"))
+        from ..process.offline import warning_line
+
+        for w in warned:  # as `crankpress process` prints them
+            print(fit(warning_line(w)))
     if results is not None:
         results.close()
         print(fit(f"  {results.summary()}"))
