@@ -118,7 +118,8 @@ def adc_correction(info: RecordingInfo, engine: EngineDescription | None, clock_
         recorded = channels.get(name)
         if recorded is None:
             raise ValueError(f"{info.name}: [sensors.{name}] of {stated} states a scaling of channel {name!r}, which "
-                             f"the recording does not have (its channels: {', '.join(channels) or 'none'})")
+                             f"the recording does not have (its channels: {', '.join(channels) or 'none'}); name one "
+                             "of them in [sensors.<channel>], or leave the table out")
         unit = table.get("unit")
         if unit is not None and recorded.get("unit") is not None and unit != recorded["unit"]:
             raise ValueError(f"{info.name}: [sensors.{name}] of {stated} is in {unit}, the recording's {name} in "
