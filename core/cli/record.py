@@ -190,7 +190,8 @@ def _add_record_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("live processing")
     g.add_argument("--process", action="store_true",
                    help="run the processing chain block by block beside the recording and write "
-                        "its derived topics to <output>_processed.mcap (and to the viewer)")
+                        "its derived topics to <output>_processed.mcap (and to the viewer), with the "
+                        "--engine file's [sensors] scalings; warns of what `crankpress process` would")
     add_input(g, "--encoder", expects="an encoder calibration .json",
               help="encoder calibration for --process (from `crankpress calibrate`)")
     from .can_results import add_results_can_options
