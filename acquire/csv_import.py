@@ -39,7 +39,7 @@ import heapq
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -50,7 +50,7 @@ from .import_map import (
     UNIFORM_STEP_TOL,
     ImportMap,
     MappedFileSource,
-    _wheel_of,
+    WheelTeeth,
     add_pressure_samples,
     analog_column,
     build_blocks,
@@ -60,18 +60,17 @@ from .import_map import (
     check_spans,
     check_speed,
     counters_metadata,
+    edge_windows,
     glitch_us_of,
     load_map,
     sampled_cam_metadata,
     sampled_encoder_metadata,
     scaling_source,
     stated_wheel,
+    wheel_teeth,
 )
 from .sources import Option, SourceError
 from .text_table import TEXT_SUFFIXES, TextTable, mapping_chunk_bytes
-
-if TYPE_CHECKING:
-    from ..wheel import Wheel
 
 __all__ = ["CsvSource"]
 
@@ -335,12 +334,14 @@ class CsvSource(MappedFileSource):
         """The checked values of a mapped counter or sampled column (a ``ChannelReader``)."""
         v = self._whole_columns()[table["column"]]
         if where.startswith("counters."):
-            v = v[~np.isnan(v)]
-            bad = (v != np.floor(v)) | (v < 0) | (v >= 2.0**32)
+            bad = ~np.isnan(v) & ((v != np.floor(v)) | (v < 0) | (v >= 2.0**32))
             if bad.any():
-                raise SourceError(f"{self.path}: {where}: column {table['column']!r} holds {v[bad][0]!r}; "
-                                  "counter ticks must be whole numbers 0 .. 2**32 - 1")
-            v = v.astype(np.uint32)
+                i = int(np.argmax(bad))
+                raise SourceError(f"{self.path}: line {self.table.header_lines + 1 + i}: {where}: column "
+                                  f"{table['column']!r} holds {float(v[i])!r}; counter ticks must be whole numbers "
+                                  "0 .. 2**32 - 1: map the column of the counter's raw values (not times or "
+                                  "scaled ones), or correct the line")
+            v = v[~np.isnan(v)].astype(np.uint32)
         if v.size == 0:
             raise SourceError(f"{self.path}: mapped column {table['column']!r} ({where}) is empty; map a column "
                               "that holds samples")
@@ -593,7 +594,7 @@ class _EdgeList:
     """
 
     def __init__(self, src: CsvSource, name: str, table: dict, table_reader: TextTable) -> None:
-        from .sampled_edges import close_edges, drop_glitches, find_gaps
+        from .sampled_edges import close_edges, drop_glitches
 
         self.name, self.t, self.block_s = name, table, src.block_s
         where = f"edges.{name}"
@@ -624,18 +625,16 @@ class _EdgeList:
             self.meta["close_edges"] = int(self.close_s.size)
             if note:
                 self.notes.append(note)
-        self.wheel: Wheel | None = None
-        self.gap = np.zeros(self.edges.size, np.uint8)
+        self.teeth: WheelTeeth | None = None
         if self.kind == "teeth":
             try:
-                self.wheel = _wheel_of(origin, name, table, self.edges, where=where)
+                self.teeth = wheel_teeth(origin, name, table, self.edges, where)
             except SourceError as e:
                 raise SourceError(f"{e} ({self._suggest})" if self._suggest else str(e)) from None
-            self.meta["wheel"] = self.wheel.name
-            self.meta["wheel_from"] = "detected" if stated_wheel(where, table) is None else "mapping"
-            self.notes.append(f"{where}: {self.wheel.name} wheel ({self.meta['wheel_from']})")
-            self.gap = find_gaps(self.edges, wheel=self.wheel)
-            check_speed(self.edges, self.wheel.n_teeth, f"{origin}: {where}")
+            self.meta["wheel"] = self.teeth.wheel.name
+            self.meta["wheel_from"] = self.teeth.wheel_from
+            self.notes.append(self.teeth.note)
+            check_speed(self.edges, self.teeth.wheel.n_teeth, f"{origin}: {where}")
         elif self.kind == "encoder" and name == "rev":
             check_speed(self.edges, 1, f"{origin}: {where}")
         if self.kind == "cam":
@@ -684,7 +683,7 @@ class _EdgeList:
 
     def blocks(self) -> Iterator:
         """Tooth or counter blocks of the edges and a Marker per glitch, in time order."""
-        from .sampled_edges import counter_block, double_edge_markers, tooth_block
+        from .sampled_edges import counter_block, double_edge_markers
 
         edges = self.edges
         topic = f"/raw/{'teeth' if self.kind == 'teeth' else 'encoder'}/{self.name}"
@@ -692,17 +691,11 @@ class _EdgeList:
                             f"{self.glitch_us:g} us dropped", topic, {"glitch_us": f"{self.glitch_us:g}"})
                      for g in self.glitch_s]
         out += double_edge_markers(self.close_s, f"edges.{self.name}", topic)
-        if edges.size:
-            k = np.floor(edges / self.block_s).astype(np.int64)
-            starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])
-            stops = np.concatenate([starts[1:], [edges.size]])
-            for a, b in zip(starts.tolist(), stops.tolist()):
-                if self.kind == "teeth":
-                    out.append(tooth_block(edges[a:b], self.gap[a:b], channel=self.name, wheel=self.wheel,
-                                           timer_hz=self.timer_hz, first_tooth=a))
-                else:
-                    out.append(counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz,
-                                             first_edge=a))
+        if self.teeth is not None:
+            out += self.teeth.blocks(self.timer_hz, self.block_s)
+        else:
+            out += [counter_block(edges[a:b], channel=self.name, timebase_hz=self.timer_hz, first_edge=a)
+                    for a, b in edge_windows(edges, self.block_s)]
         out.sort(key=lambda blk: blk.time_s)
         yield from out
 

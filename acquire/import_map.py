@@ -87,7 +87,8 @@ __all__ = ["ImportMap", "MappedFileSource", "load_map", "check_keys", "mapping_e
            "check_speed", "check_rate", "check_spans",
            "sampled_encoder_metadata", "analog_column", "scaling_source", "ANALOG_ROLES", "CSV_KEYS",
            "glitch_us_of", "cam_metadata", "sampled_cam_metadata", "EDGE_LIST_ADVICE", "SAMPLED_ADVICE",
-           "mapped_sensors_metadata", "UNIFORM_STEP_TOL", "TIME_UNITS"]
+           "COUNTER_ADVICE", "mapped_sensors_metadata", "UNIFORM_STEP_TOL", "TIME_UNITS", "WheelTeeth", "wheel_teeth",
+           "edge_windows", "COUNTER_ROLES"]
 
 #: Tables of an engine description a mapping may hold (docs/engine.md).
 ENGINE_SECTIONS = ("engine", "pegging", "operating_point")
@@ -96,6 +97,10 @@ ANALOG_ROLES = re.compile(r"^(p_cyl[1-9][0-9]*|p_man|cam)$")
 _SCALE_KEYS = {"volts_per_code": 1.0, "volts_offset": 0.0, "unit_per_volt": 1.0, "unit_offset": 0.0}
 _WHERE_KEYS = {"group", "channel", "column"}
 _COUNTER_KEYS = _WHERE_KEYS | {"kind", "timebase_hz", "bits", "first_edge_ticks", "glitch_us"}
+#: Keys of ``[counters.crank]``: a crank tooth wheel latched by a counter, with the wheel keys of an edge list.
+_CRANK_COUNTER_KEYS = _COUNTER_KEYS | {"teeth", "missing", "wheel", "tooth_angles_deg"}
+#: The counter roles: the encoder's 1 ppr and 360 ppr trains, and a crank tooth wheel.
+COUNTER_ROLES = ("rev", "deg", "crank")
 _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_step", "values"}
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
@@ -109,6 +114,7 @@ _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth
 #: What to check when a wheel of a sampled signal or of an edge list does not fit its data.
 SAMPLED_ADVICE = "check the thresholds (low/high, or auto_level/auto_hysteresis), falling and glitch_us"
 EDGE_LIST_ADVICE = "check falling (the other edge may give the clean gap) and glitch_us"
+COUNTER_ADVICE = "check that the channel is this wheel's counter, its kind, timebase_hz and glitch_us"
 _AUTO_KEYS = ("auto_level", "auto_hysteresis", "auto_window_s")
 #: Largest departure of a step of a file's time axis (a CSV time column, an MDF time master)
 #: from its usual step, as a fraction of it: within it the samples are uniform.
@@ -184,12 +190,12 @@ class MappedFileSource(Source):
 
     def recording_kind(self) -> RecordingKind | None:
         """A sampled tooth-wheel pickup (``[sampled.*]`` of kind teeth), an edge list of a tooth
-        wheel (``[edges.*]`` of kind teeth), else an encoder (its counters or sampled / edge
-        tracks); None without a crank signal."""
+        wheel (``[edges.*]`` of kind teeth) or its counter (``[counters.crank]``), else an encoder
+        (its counters or sampled / edge tracks); None without a crank signal."""
         tables = [t for t in (*self.map.sampled.values(), *self.map.edges.values()) if t.get("kind") != "cam"]
         if any(t.get("kind", "teeth") == "teeth" for t in self.map.sampled.values()):
             return RecordingKind.SAMPLED_WHEEL
-        if any(t.get("kind", "teeth") == "teeth" for t in self.map.edges.values()):
+        if any(t.get("kind", "teeth") == "teeth" for t in self.map.edges.values()) or "crank" in self.map.counters:
             return RecordingKind.TOOTH_WHEEL
         return RecordingKind.ENCODER if self.map.counters or tables else None
 
@@ -273,9 +279,13 @@ def load_map(path: str | Path) -> ImportMap:
                                   "(an integer >= 0) at the start trigger")
             m.counter_trigger_ticks = t
             continue
-        if role not in ("rev", "deg"):
-            raise SourceError(f"mapping: counter role must be rev or deg (or the key trigger_ticks), got {role!r}")
-        check_keys(f"counters.{role}", t, _COUNTER_KEYS)
+        if role not in COUNTER_ROLES:
+            raise SourceError(f"mapping: counter role must be rev or deg (an encoder's trains), crank (a tooth "
+                              f"wheel's edges), or the key trigger_ticks, got {role!r}; rename [counters.{role}] "
+                              "to one of them (a cam signal: [edges.cam] or [sampled.cam])")
+        check_keys(f"counters.{role}", t, _CRANK_COUNTER_KEYS if role == "crank" else _COUNTER_KEYS)
+        if role == "crank":
+            _check_wheel("counters.crank", t)
         if t.get("kind", "edge_timestamp") not in ("edge_timestamp", "period"):
             raise SourceError(f"mapping: counters.{role}.kind must be edge_timestamp or period")
         if "glitch_us" in t:
@@ -316,10 +326,30 @@ def load_map(path: str | Path) -> ImportMap:
         if "column" not in t:
             raise SourceError(f"mapping: edges.{name} needs column (the 0/1 level column of the edge list)")
         m.edges[name] = t
+    _check_crank_counters(m, path)
     if not (m.counters or m.analog_channels or m.sampled or m.edges):
         raise SourceError(f"mapping {path}: maps nothing (no counters, analog.channels, sampled or edges); add "
                           "the sections of the file's channels (docs/importing.md)")
     return m
+
+
+def _check_crank_counters(m: ImportMap, path: str | Path) -> None:
+    """A tooth wheel of counter ticks (``[counters.crank]``) is the recording's one crank signal:
+    not mapped a second time as an edge list or a sampled signal, nor beside an encoder's trains."""
+    if "crank" not in m.counters:
+        return
+    for section, tables in (("edges", m.edges), ("sampled", m.sampled)):
+        if "crank" in tables:
+            raise SourceError(f"mapping {path}: the crank wheel is mapped twice, as [counters.crank] and "
+                              f"[{section}.crank]; keep one table: [counters.crank] for a channel of counter "
+                              "ticks (one value per tooth edge), "
+                              + ("[edges.crank] for a 0/1 level column of an edge list" if section == "edges"
+                                 else "[sampled.crank] for a sampled pickup signal"))
+    encoder = [r for r in ("rev", "deg") if r in m.counters]
+    if encoder:
+        raise SourceError(f"mapping {path}: [counters.crank] (a tooth wheel) and [counters.{encoder[0]}] (an "
+                          "encoder) in one mapping; a recording has one crank signal: map the tooth wheel or the "
+                          "encoder (import the other with a mapping of its own)")
 
 
 def _check_kind(where, name, t):
@@ -462,7 +492,8 @@ def _wheel_of(origin, name, t, edges, where=None):
     from .sampled_edges import detect_wheel
 
     where = where or f"sampled.{name}"
-    advice = EDGE_LIST_ADVICE if where.startswith("edges.") else SAMPLED_ADVICE
+    advice = (EDGE_LIST_ADVICE if where.startswith("edges.") else COUNTER_ADVICE if where.startswith("counters.")
+              else SAMPLED_ADVICE)
     why = []  # a WheelDoubt when no wheel was detected
     guess = detect_wheel(edges, why=why)
     stated = stated_wheel(where, t)
@@ -496,6 +527,54 @@ def _wheel_of(origin, name, t, edges, where=None):
                           f"{guess.describe()}. Set {fix} (or omit the wheel to use the detected one), or "
                           f"{advice}")
     return stated
+
+
+@dataclass(frozen=True)
+class WheelTeeth:
+    """The tooth edges of a crank wheel with its wheel decided (:func:`wheel_teeth`): what an edge
+    list (``[edges.crank]``) and a tooth counter (``[counters.crank]``) both end in."""
+
+    where: str  # the mapping table, e.g. "edges.crank"
+    name: str  # the wheel's channel: /raw/teeth/<name>
+    edges_s: np.ndarray  # the tooth edges, s on the recording's time axis
+    wheel: Wheel
+    wheel_from: str  # "mapping" (stated) or "detected"
+    gap: np.ndarray  # uint8: 1 at each tooth after a gap (find_gaps)
+
+    @property
+    def note(self) -> str:
+        """What the import says about the wheel."""
+        return f"{self.where}: {self.wheel.name} wheel ({self.wheel_from})"
+
+    def blocks(self, timer_hz: float, block_s: float) -> list[ToothBlock]:
+        """:class:`ToothBlock` s of windows ``[k block_s, (k + 1) block_s)`` of edge time, their ticks
+        ``floor(t * timer_hz)`` of a 32-bit timer started at t = 0 (``tooth_block``)."""
+        from .sampled_edges import tooth_block
+
+        return [tooth_block(self.edges_s[a:b], self.gap[a:b], channel=self.name, wheel=self.wheel, timer_hz=timer_hz,
+                            first_tooth=a) for a, b in edge_windows(self.edges_s, block_s)]
+
+
+def edge_windows(edges_s: np.ndarray, block_s: float) -> list[tuple[int, int]]:
+    """``(start, stop)`` index ranges of the edges in each window ``[k block_s, (k + 1) block_s)``
+    of edge time (the blocks of an edge list and of a tooth counter)."""
+    if not edges_s.size:
+        return []
+    k = np.floor(edges_s / block_s).astype(np.int64)
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1])
+    stops = np.concatenate([starts[1:], [edges_s.size]])
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def wheel_teeth(origin: str, name: str, table: dict, edges_s: np.ndarray, where: str) -> WheelTeeth:
+    """The wheel of tooth edges ``edges_s`` (s) mapped by ``table`` at ``where`` (``edges.<name>``,
+    ``counters.crank``): stated and checked against the edges, or detected (:func:`_wheel_of`),
+    and the tooth after each gap flagged (:func:`~crankpress.acquire.sampled_edges.find_gaps`)."""
+    from .sampled_edges import find_gaps
+
+    wheel = _wheel_of(origin, name, table, edges_s, where=where)
+    return WheelTeeth(where, name, edges_s, wheel, "detected" if stated_wheel(where, table) is None else "mapping",
+                      find_gaps(edges_s, wheel=wheel))
 
 
 def _prop(table, props, key, default):
@@ -550,13 +629,21 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
     for tr in place_counters(m, read, origin=origin).trains:
         g = counter_glitches(tr, m.counters[tr.role])
         trains.append(g.train)
-        where, topic = f"counters.{tr.role}", f"/raw/encoder/{tr.role}"
+        where = f"counters.{tr.role}"
+        topic = "/raw/teeth/crank" if tr.role == "crank" else f"/raw/encoder/{tr.role}"
         out.extend(Marker(float(x), "glitch", f"{where}: edges within {g.glitch_us:g} us of the one before dropped",
                           topic, {"glitch_us": f"{g.glitch_us:g}"}) for x in g.glitch_s)
         out.extend(double_edge_markers(g.close_s, where, topic))
         if notes is not None and g.note:
             notes.append(g.note)
     for tr in trains:
+        if tr.role == "crank":  # a tooth wheel: its blocks as an edge list's of the same edge times
+            teeth = wheel_teeth(origin, "crank", m.counters["crank"], tr.t_s, "counters.crank")
+            check_speed(tr.t_s, teeth.wheel.n_teeth, f"{origin}: counters.crank")
+            if notes is not None:
+                notes.append(teeth.note)
+            out.extend(teeth.blocks(tr.timebase_hz, block_s))
+            continue
         if tr.role == "rev":
             check_speed(tr.t_s, 1, f"{origin}: counters.rev")
         for a, b in _splits(tr.t_s, block_s):
@@ -666,11 +753,13 @@ def counter_glitches(tr: PlacedTrain, table: dict) -> CounterGlitches:
     first edge, counted (a period train's periods are added up across the edges dropped). Without
     it the edges that follow the one before within ``GLITCH_FRACTION`` of the median period are kept
     and counted (:func:`~crankpress.acquire.sampled_edges.close_edges`), each excluding its
-    revolution in processing."""
+    revolution in processing. A tooth wheel's train (``counters.crank``) is filtered as an edge
+    list's teeth are: ``glitch_us`` defaults to :data:`~crankpress.acquire.sampled_edges.GLITCH_US`
+    (:func:`glitch_us_of`)."""
     from .sampled_edges import close_edges
 
     where = f"counters.{tr.role}"
-    width_us = float(table.get("glitch_us", 0.0))
+    width_us = glitch_us_of(table, "teeth" if tr.role == "crank" else "encoder")
     if width_us <= 0:
         close, note = close_edges(tr.t_s, where)
         return CounterGlitches(tr, width_us, np.zeros(0), close, note)
@@ -726,6 +815,16 @@ def _int_setting(value, what):
     return value
 
 
+def _channel_label(t: dict) -> str:
+    """The channel a mapping table names, for an error: ``channel 'Group'/'Name'`` (TDMS), ``channel
+    'Name'`` (MDF) or ``column 'Name'`` (CSV)."""
+    if "column" in t:
+        return f"column {t['column']!r}"
+    if "group" in t and "channel" in t:
+        return f"channel {t['group']!r}/{t['channel']!r}"
+    return f"channel {t.get('channel', '')!r}"
+
+
 def _read_counter(m, role, read, origin):
     """Checked values of one mapped counter train: (table, kind, timebase_hz, bits, ticks, props)."""
     t = m.counters[role]
@@ -733,7 +832,9 @@ def _read_counter(m, role, read, origin):
     v, props, _ = read(f"counters.{role}", t)
     v = np.asarray(v)
     if v.dtype.kind not in "ui":
-        raise SourceError(f"{where}: channel has dtype {v.dtype}, expected unsigned integer counter ticks (uint32)")
+        raise SourceError(f"{where}: channel has dtype {v.dtype}, expected unsigned integer counter ticks (uint32) "
+                          f"({_channel_label(t)}); map the counter's raw latched values (or periods), not times or "
+                          "a scaled channel")
     if "bits" in t:
         bits = t["bits"]
     elif v.dtype == np.uint32:
@@ -749,8 +850,9 @@ def _read_counter(m, role, read, origin):
     bits = int(bits)
     if v.size and (int(v.min()) < 0 or int(v.max()) >= 1 << bits):
         i = int(np.argmax((v.astype(np.int64) < 0) | (v.astype(np.int64) >= 1 << bits)))
-        raise SourceError(f"{where}: value {int(v[i])} at index {i} is outside 0 .. 2**{bits} - 1 of a "
-                          f"{bits}-bit counter; check bits")
+        raise SourceError(f"{where}: {_channel_label(t)}: value {int(v[i])} at index {i} is outside 0 .. "
+                          f"2**{bits} - 1 of a {bits}-bit counter; check bits, and map the counter's raw values "
+                          "(not signed or offset ones)")
     kind_name = t.get("kind", "edge_timestamp")
     kind = CounterKind.PERIOD if kind_name == "period" else CounterKind.EDGE_TIMESTAMP
     tb = float(_prop(t, props, "timebase_hz", 0.0))
@@ -792,7 +894,7 @@ def place_counters(m: ImportMap, read: ChannelReader, *, origin: str = "file") -
     """
     if not m.counters:
         return CounterPlacement()
-    got = {role: _read_counter(m, role, read, origin) for role in ("rev", "deg") if role in m.counters}
+    got = {role: _read_counter(m, role, read, origin) for role in COUNTER_ROLES if role in m.counters}
     trigger = m.counter_trigger_ticks
     if trigger is None:
         trigger = next((_int_setting(g[5]["trigger_ticks"], f"{origin}: counters.{r}: channel property trigger_ticks")
@@ -863,7 +965,11 @@ def counters_metadata(m: ImportMap, read: ChannelReader, *, origin: str = "file"
     out = {r: dict(t) for r, t in m.counters.items()}
     placement = place_counters(m, read, origin=origin)
     for tr in placement.trains:
-        out[tr.role].update(counter_glitches(tr, m.counters[tr.role]).metadata)
+        g = counter_glitches(tr, m.counters[tr.role])
+        out[tr.role].update(g.metadata)
+        if tr.role == "crank":
+            teeth = wheel_teeth(origin, "crank", m.counters["crank"], g.train.t_s, "counters.crank")
+            out["crank"].update(wheel=teeth.wheel.name, wheel_from=teeth.wheel_from)
     for key, value in placement.metadata.items():
         if isinstance(value, dict):
             out.setdefault(key, {}).update(value)

@@ -647,7 +647,14 @@ def find_gaps(t_s: ArrayLike, missing: int = 2, ratio: float | None = None, *,
 
 
 def _ticks(t_s, timebase_hz, bits):
-    return (np.floor(np.asarray(t_s) * timebase_hz).astype(np.int64) % (1 << bits)).astype(np.uint32)
+    """``floor(t_s * timebase_hz)`` modulo ``2**bits``; a time that is a whole number of ticks up to
+    float64 rounding (``k / timebase_hz`` read back: within 4 ulps of ``k``) is that tick, not the one
+    before it (a plain floor takes 6.5 % of the times ``k / 80e6`` to ``k - 1``): the edges of a
+    counter, or of an edge list printed at the timer's resolution, keep their ticks."""
+    x = np.asarray(t_s, dtype=np.float64) * timebase_hz
+    r = np.rint(x)
+    k = np.where(np.abs(x - r) <= 4.0 * np.spacing(np.abs(r)), r, np.floor(x))
+    return (k.astype(np.int64) % (1 << bits)).astype(np.uint32)
 
 
 def tooth_block(t_s: ArrayLike, gap: ArrayLike, *, channel: str = "crank", teeth: int = 60, missing: int = 2,

@@ -77,8 +77,12 @@ def tooth_mark_table(calibration: ToothCalibration | None, teeth: int, missing: 
 
 
 def origin_ticks(time_s: float, timer_hz: float) -> int:
-    """Timer ticks from ADC sample 0 to the stream's first tooth (``time_s`` s after it)."""
-    return int(math.floor(time_s * timer_hz))
+    """Timer ticks from ADC sample 0 to the stream's first tooth (``time_s`` s after it): the floor,
+    as the importers' ticks are (``acquire/sampled_edges.py``: ``_ticks``), a time that is a whole
+    number of ticks up to float64 rounding (``k / timer_hz``, a tooth counter's edge) counted as that tick."""
+    x = time_s * timer_hz
+    r = round(x)
+    return int(r) if abs(x - r) <= 4.0 * math.ulp(abs(r)) else int(math.floor(x))
 
 
 def on_adc_time_base(revs: Revolutions, origin: int) -> Revolutions:
