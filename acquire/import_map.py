@@ -7,7 +7,8 @@ how to read it. Example (TDMS; a CSV mapping uses ``column = "..."`` instead of
     [counters]
     trigger_ticks = 123456         # counter value at the start trigger (t = 0 of the ADC);
                                    # default: channel property, else the first 1 ppr edge
-    [counters.rev]                 # 1 ppr train; counters.deg = the 360 ppr train
+    [counters.rev]                 # 1 ppr train; counters.deg = the 360 ppr train; counters.crank =
+                                   # a tooth wheel's edges (+ the wheel keys of [edges.crank])
     group = "Encoder"
     channel = "rev ticks"
     kind = "edge_timestamp"        # or "period" (then first_edge_ticks = ticks from the
@@ -850,8 +851,8 @@ def _read_counter(m, role, read, origin):
     bits = int(bits)
     if v.size and (int(v.min()) < 0 or int(v.max()) >= 1 << bits):
         i = int(np.argmax((v.astype(np.int64) < 0) | (v.astype(np.int64) >= 1 << bits)))
-        raise SourceError(f"{where}: {_channel_label(t)}: value {int(v[i])} at index {i} is outside 0 .. "
-                          f"2**{bits} - 1 of a {bits}-bit counter; check bits, and map the counter's raw values "
+        raise SourceError(f"{where}: value {int(v[i])} at index {i} is outside 0 .. 2**{bits} - 1 of a "
+                          f"{bits}-bit counter ({_channel_label(t)}); check bits, and map the counter's raw values "
                           "(not signed or offset ones)")
     kind_name = t.get("kind", "edge_timestamp")
     kind = CounterKind.PERIOD if kind_name == "period" else CounterKind.EDGE_TIMESTAMP

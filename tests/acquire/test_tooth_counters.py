@@ -102,6 +102,17 @@ def test_tooth_ticks_of_tdms_mdf_and_csv_give_the_edge_lists_tooth_blocks(tmp_pa
     assert _teeth(csv) == want
 
 
+def test_a_24_bit_counter_wrapping_every_0_2_s_gives_the_same_tooth_blocks(tmp_path):
+    """A narrower counter (``bits = 24``: it wraps every 0.21 s at 80 MHz, several times in the run): its
+    ticks unwrapped from the trigger, the blocks' ticks 32-bit as for any tooth counter."""
+    run = _run("36-2-1")
+    ticks = latched(run.ticks, 12_345_678, bits=24)
+    assert np.sum(np.diff(ticks.astype(np.int64)) < 0) >= 3
+    rec = _import(tmp_path, "n", write_tdms(tmp_path / "n.tdms", run, ticks),
+                  mapping("tdms", run, "bits = 24\n", counters="trigger_ticks = 12345678\n"))
+    assert _teeth(rec) == _teeth(_edge_list(tmp_path, "e", run.ticks))
+
+
 def test_a_period_counter_gives_the_same_tooth_blocks(tmp_path):
     run = _run("60-2")
     periods = np.diff(np.concatenate([[0], run.ticks])).astype(np.uint32)  # the first opens at the trigger
