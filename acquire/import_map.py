@@ -549,7 +549,8 @@ class WheelTeeth:
 
     def blocks(self, timer_hz: float, block_s: float) -> list[ToothBlock]:
         """:class:`ToothBlock` s of windows ``[k block_s, (k + 1) block_s)`` of edge time, their ticks
-        ``floor(t * timer_hz)`` of a 32-bit timer started at t = 0 (``tooth_block``)."""
+        those of a 32-bit ``timer_hz`` timer started at t = 0 (``tooth_block``: the floor of
+        ``t * timer_hz``, a time of a whole tick, a counter's edge, that tick)."""
         from .sampled_edges import tooth_block
 
         return [tooth_block(self.edges_s[a:b], self.gap[a:b], channel=self.name, wheel=self.wheel, timer_hz=timer_hz,
@@ -885,7 +886,8 @@ def place_counters(m: ImportMap, read: ChannelReader, *, origin: str = "file") -
 
     Edge-timestamp trains share one free-running timebase: the trigger's counter value is
     ``[counters] trigger_ticks``, else a ``trigger_ticks`` channel property, else the first
-    value of the 1 ppr train (of the 360 ppr train without one); each train's first value
+    value of the 1 ppr train (of the 360 ppr train without one, of a tooth wheel's ``crank``
+    train without either); each train's first value
     is placed by its signed difference to it modulo ``2**bits`` (so a train may start
     before the trigger or after it, across a wrap), the rest by unwrapped steps. A period
     train's edges follow ``first_edge_ticks`` (mapping or channel property: ticks from the

@@ -2,7 +2,7 @@
 
 ``crankpress import RUN.tdms --map MAP.toml -o RUN.mcap``. The mapping
 (:mod:`crankpress.acquire.import_map`, docs/importing.md) says which TDMS group/channel
-holds which role: counter ticks of the 1 ppr and 360 ppr trains, raw int16 ADC codes
+holds which role: counter ticks of the 1 ppr and 360 ppr trains (or of a crank tooth wheel), raw int16 ADC codes
 or float samples of the cylinder-pressure, manifold-pressure and cam channels, sampled
 pulse or tooth signals. Scalings and sample rates come from the mapping, else from the
 TDMS channel properties: the DAQmx scale chain (``NI_Scale[n]_*``, applied by npTDMS),
