@@ -362,6 +362,10 @@ def run_record(args: argparse.Namespace) -> int:
             raw = out if stopped is None else (summary.kept_path or incomplete_path(out))
             if checks is not None:  # those of `crankpress process` of the raw file, on the same cycles
                 warned = checks(raw)
+            from ..process.offline import warning_text
+            from ..recording.info import WARNINGS_SECTION
+
+            derived.add_final_metadata(WARNINGS_SECTION, [warning_text(w) for w in warned])  # as `process` stores
             duration = read_info(raw).duration_s  # the raw recording's, stored in the processed file
             if duration is not None:
                 derived.add_final_metadata(SOURCE_DURATION_KEY, duration)

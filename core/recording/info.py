@@ -385,7 +385,7 @@ class RecordingInfo:
     def stored_warnings(self) -> list[str]:
         """The warnings of the run that wrote the file (its :data:`WARNINGS_SECTION`), in the words
         ``process`` printed them; empty when there were none or the file does not store them
-        (processed before crankpress stored them, or live).
+        (processed before crankpress stored them).
 
         Raises
         ------

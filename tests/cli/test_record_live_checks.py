@@ -109,9 +109,14 @@ def test_live_record_warns_as_process_of_the_same_raw_file(tmp_path, capsys, whe
     else:  # the estimate is the truth, 50 deg
         estimate = float(re.search(r"fired-cycle estimate ([-+0-9.]+) deg", text).group(1))
         assert estimate == pytest.approx(50.0, abs=0.5)
-    # and the derived files are the same, message for message
+    # and the derived files are the same, message for message, and store the same warning
     assert _messages(tmp_path / "run_processed.mcap")["/derived/cycles"] == \
         _messages(tmp_path / "offline.mcap")["/derived/cycles"]
+    from crankpress.recording.info import RecordingInfo
+
+    stored = RecordingInfo.from_recording(open_recording(tmp_path / "run_processed.mcap")).stored_warnings
+    assert [w for w in stored if what in w] == [w for w in RecordingInfo.from_recording(
+        open_recording(tmp_path / "offline.mcap")).stored_warnings if what in w] and len(stored) == 1
 
 
 def test_live_record_warns_of_the_adc_clock_as_process(tmp_path, capsys):
