@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+from helpers.mcap_files import messages_by_topic
 
 from crankpress.acquire.sim.config import SimConfig
 from crankpress.cli import main
@@ -76,15 +76,6 @@ def _process(capsys, raw: Path, out: Path, *args: str) -> str:
     return capsys.readouterr().out
 
 
-def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    """Every message of an MCAP file by topic: (log time, serialized bytes), in file order."""
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with open(path, "rb") as f:
-        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
-            out.setdefault(channel.topic, []).append((m.log_time, bytes(m.data)))
-    return out
-
-
 @pytest.mark.parametrize(("wheel", "rpm", "stated", "what"), [
     # the channels do not peak in the stated firing order (1-2-3-4 stated for 1-3-4-2)
     ("36-2-1", 2400.0, {"firing_tdc_deg": (0.0, 180.0, 360.0, 540.0), "tdc_offset_deg": 50.0},
@@ -110,8 +101,8 @@ def test_live_record_warns_as_process_of_the_same_raw_file(tmp_path, capsys, whe
         estimate = float(re.search(r"fired-cycle estimate ([-+0-9.]+) deg", text).group(1))
         assert estimate == pytest.approx(50.0, abs=0.5)
     # and the derived files are the same, message for message, and store the same warning
-    assert _messages(tmp_path / "run_processed.mcap")["/derived/cycles"] == \
-        _messages(tmp_path / "offline.mcap")["/derived/cycles"]
+    assert messages_by_topic(tmp_path / "run_processed.mcap")["/derived/cycles"] == \
+        messages_by_topic(tmp_path / "offline.mcap")["/derived/cycles"]
     from crankpress.recording.info import RecordingInfo
 
     stored = RecordingInfo.from_recording(open_recording(tmp_path / "run_processed.mcap")).stored_warnings
@@ -154,7 +145,7 @@ def test_live_record_applies_the_engine_files_sensor_scaling_as_process(tmp_path
     assert note in offline.splitlines() and note in live.splitlines(), live
     assert not _warnings(live), live  # a scaled gain moves no peak: nothing to warn of
     derived = tmp_path / "run_processed.mcap"
-    got, want = _messages(derived), _messages(tmp_path / "offline.mcap")
+    got, want = messages_by_topic(derived), messages_by_topic(tmp_path / "offline.mcap")
     for topic in ("/derived/cycles", "/derived/pressure", "/derived/merged"):
         assert len(got[topic]) == len(want[topic]) > 0 and got[topic] == want[topic], topic
     meta = open_recording(derived).metadata

@@ -13,7 +13,7 @@ import can
 import cantools
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+from helpers.mcap_files import messages_by_topic
 
 from crankpress.acquire.capture import request_stop
 from crankpress.cli import main
@@ -27,15 +27,6 @@ pytestmark = pytest.mark.slow
 FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
                   "firing_tdc_deg = [0.0, 240.0, 480.0]\n": "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n",
                   '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
-
-
-def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    """Every message of an MCAP file by topic: (log time, serialized bytes), in file order."""
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with open(path, "rb") as f:
-        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
-            out.setdefault(channel.topic, []).append((m.log_time, bytes(m.data)))
-    return out
 
 
 def _kinematics(path: Path) -> dict[str, bytes]:
@@ -84,7 +75,7 @@ def test_stopped_live_processing_equals_processing_the_kept_file(tmp_path):
     assert stop["signal"] == "SIGINT" and 10 < stop["cycles"] < 2000  # stopped mid-run
     assert main(["process", str(raw), "-o", str(tmp_path / "offline.mcap"), "-q"]) == 0
 
-    got, want = _messages(live), _messages(tmp_path / "offline.mcap")
+    got, want = messages_by_topic(live), messages_by_topic(tmp_path / "offline.mcap")
     for topic in ("/derived/cycles", "/derived/misfire", "/derived/merged", "/derived/pressure"):
         assert len(got[topic]) == len(want[topic]) > 0 and got[topic] == want[topic], topic
     assert _kinematics(live) == _kinematics(tmp_path / "offline.mcap")
