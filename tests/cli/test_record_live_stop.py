@@ -13,6 +13,7 @@ import can
 import cantools
 import numpy as np
 import pytest
+from helpers.cli import four_cylinder_bed
 from helpers.mcap_files import messages_by_topic
 
 from crankpress.acquire.capture import request_stop
@@ -23,11 +24,6 @@ from crankpress.recording.info import read_info
 from crankpress.recording.reader import open_recording
 
 pytestmark = pytest.mark.slow
-
-FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
-                  "firing_tdc_deg = [0.0, 240.0, 480.0]\n": "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n",
-                  '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
-
 
 def _kinematics(path: Path) -> dict[str, bytes]:
     """The kinematics of a derived file, concatenated (the live file's blocks are cut otherwise)."""
@@ -52,12 +48,7 @@ def _stop_when_writing(tmp: Path, name: str, size_bytes: int) -> threading.Threa
 
 
 def test_stopped_live_processing_equals_processing_the_kept_file(tmp_path):
-    assert main(["sim-config", "-o", str(tmp_path / "bed.toml")]) == 0
-    text = (tmp_path / "bed.toml").read_text()
-    for old, new in FOUR_CYLINDERS.items():
-        assert old in text
-        text = text.replace(old, new)
-    (tmp_path / "bed.toml").write_text(text)
+    four_cylinder_bed(tmp_path)
     out = tmp_path / "run.mcap"
     with can.Bus(interface="virtual", channel="live-stop") as rx:
         watcher = _stop_when_writing(tmp_path, out.name, 2_000_000)

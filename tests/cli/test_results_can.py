@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from helpers.cli import four_cylinder_bed
 
 from crankpress.cli import main
 from crankpress.process.can_results import (
@@ -26,28 +27,12 @@ from crankpress.recording.reader import open_recording
 
 pytestmark = pytest.mark.slow
 
-FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
-                  "firing_tdc_deg = [0.0, 240.0, 480.0]\n": "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n",
-                  '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
-
-
-def _four_cylinders(tmp: Path) -> Path:
-    """The simulator's configuration with a four-cylinder engine, written to ``tmp/bed.toml``."""
-    assert main(["sim-config", "-o", str(tmp / "bed.toml")]) == 0
-    text = (tmp / "bed.toml").read_text()
-    for old, new in FOUR_CYLINDERS.items():
-        assert old in text
-        text = text.replace(old, new)
-    (tmp / "bed.toml").write_text(text)
-    return tmp / "bed.toml"
-
-
 def _record_live(tmp: Path, cylinders: int, channel: str) -> tuple[list, list]:
     """Record 10 cycles with --process --results-can virtual:CHANNEL; (frames received, metrics of the file)."""
     args = ["record", "--cycles", "10", "--rpm", "1500", "--load", "15", "--process",
             "--results-can", f"virtual:{channel}", "-o", str(tmp / "run.mcap"), "-q"]
     if cylinders == 4:
-        args += ["--config", str(_four_cylinders(tmp))]
+        args += ["--config", str(four_cylinder_bed(tmp))]
     with can.Bus(interface="virtual", channel=channel) as rx:
         assert main(args) == 0
         frames = []
@@ -154,7 +139,7 @@ def test_results_of_a_recording_without_pressure_are_refused(tmp_path, capsys):
                 "derives no per-cycle figures to send") in capsys.readouterr().err
         assert not list(tmp_path.iterdir())
         raw = tmp_path / "teeth.mcap"
-        assert main(["record", "--source", "sim-teeth", "--can", "--config", str(_four_cylinders(tmp_path)),
+        assert main(["record", "--source", "sim-teeth", "--can", "--config", str(four_cylinder_bed(tmp_path)),
                      "--crank-wheel", "36-2-1", "--cycles", "6", "-o", str(raw), "-q"]) == 0
         capsys.readouterr()
         assert main(["process", str(raw), "--results-can", "virtual:no-pressure", "-o",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -136,3 +137,25 @@ def processed_run(d, *, cycles: int, seed: int, output: str):
     assert main(["process", str(d / "run.mcap"), "--encoder", str(d / "enc.json"),
                  "-o", str(d / output), "-q"]) == 0
     return d
+
+
+#: The edits of ``crankpress sim-config``'s output that make its engine a four-cylinder firing 1-3-4-2
+#: (with a fourth pressure channel).
+FOUR_CYLINDERS = {"n_cylinders = 3\n": "n_cylinders = 4\n",
+                  "firing_tdc_deg = [0.0, 240.0, 480.0]\n": "firing_tdc_deg = [0.0, 540.0, 180.0, 360.0]\n",
+                  '"p_cyl3", "p_man"]': '"p_cyl3", "p_cyl4", "p_man"]'}
+
+
+def four_cylinder_bed(tmp: Path) -> Path:
+    """The simulator's configuration with a four-cylinder engine (:data:`FOUR_CYLINDERS`), written by
+    ``crankpress sim-config`` to ``tmp/bed.toml``; its path."""
+    from crankpress.cli import main
+
+    path = tmp / "bed.toml"
+    assert main(["sim-config", "-o", str(path)]) == 0
+    text = path.read_text()
+    for old, new in FOUR_CYLINDERS.items():
+        assert old in text
+        text = text.replace(old, new)
+    path.write_text(text)
+    return path
