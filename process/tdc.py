@@ -538,12 +538,30 @@ def bounded_minimum(func: Callable[[float], float], lo: float, hi: float, *, xat
     return fx, xf
 
 
+#: The compression the trace is pegged on before its start of combustion is found (:func:`_polytropic_dp`),
+#: deg from TDC: the processing's pegging window.
+PEG_WINDOW_DEG = (-100.0, -30.0)
+
+
+def _polytropic_dp(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
+    """The offset ``dp`` of ``p = C V(x - d)^-n + dp`` fitted over :data:`PEG_WINDOW_DEG` about the trial
+    TDC ``d`` (bar; 0 with fewer than 10 points or a gap there)."""
+    fit = (x_deg >= d_deg + PEG_WINDOW_DEG[0]) & (x_deg <= d_deg + PEG_WINDOW_DEG[1])
+    if np.count_nonzero(fit) < 10 or not np.all(np.isfinite(p_bar[fit])):
+        return 0.0
+    a = np.stack([geom.cylinder_volume_m3(x_deg[fit] - d_deg) ** -n, np.ones(np.count_nonzero(fit))], axis=1)
+    return float(np.linalg.lstsq(a, p_bar[fit], rcond=None)[0][1])
+
+
 def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
     """Start of combustion for a trial TDC ``d``: the angle after ``d - 60`` where the apparent
     heat release (``n``) last lies ``SOC_FRACTION`` of its whole rise above its minimum before its maximum; NaN
-    without a rise (a motored cycle)."""
+    without a rise (a motored cycle). The trace is pegged on its own compression first
+    (:func:`_polytropic_dp`): the ``p dV`` term of the release takes an offset of the pressure as heat
+    (a trace pegged 0.1 bar low releases heat all through the compression), and the processing's
+    pegging is off wherever its frame is."""
     sel = (x_deg >= d_deg - 60.0) & (x_deg <= d_deg + 90.0)
-    x, p = x_deg[sel], p_bar[sel]
+    x, p = x_deg[sel], p_bar[sel] - _polytropic_dp(geom, x_deg, p_bar, d_deg, n)
     v = geom.cylinder_volume_m3(x - d_deg)
     pm, vm = 0.5 * (p[1:] + p[:-1]), 0.5 * (v[1:] + v[:-1])
     dq = n / (n - 1.0) * pm * np.diff(v) + vm * np.diff(p) / (n - 1.0)
@@ -930,8 +948,9 @@ def _rough_tdc_shift_deg(geom: EngineGeometry, first_index: int, step_deg: float
 
 def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np.ndarray, *,
                             cylinders: Sequence[int] | None = None,
-                            steps_deg: tuple = (0.5, 0.1, 0.02)) -> FiredTdcResult:
-    """Offset of every usable fired cylinder-cycle of a continuous record in the index frame.
+                            steps_deg: tuple = (0.5, 0.1, 0.02), frame_offset_deg: float = 0.0) -> FiredTdcResult:
+    """Offset of every usable fired cylinder-cycle of a continuous record in the index frame (or in the
+    frame of the TDC offset ``frame_offset_deg``: the offsets are still the index's, deg).
 
     Each cylinder's TDC is first placed roughly, 10 deg before the angle of the peak of its
     median cycle (the record folded every 720 deg from its nominal firing TDC), then every
@@ -944,6 +963,8 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
         As :func:`tdc_from_pressure` (processed with offset 0).
     steps_deg : tuple of float
         The search grids of :func:`analyse_fired_cycle`.
+    frame_offset_deg : float
+        The TDC offset ``p_bar`` was processed with (0: the index frame).
     """
     n, n_col = p_bar.shape
     cyls = list(cylinders or range(1, n_col + 1))
@@ -973,7 +994,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
                 if math.isfinite(asym):
                     n_classified += 1
                     if asym < MOTORED_MAX_ASYMMETRY:
-                        motored[cyl].append(_wrap_180(-(guess + axis)))
+                        motored[cyl].append(_wrap_180(frame_offset_deg - (guess + axis)))
                         rejected.append((kc, cyl, f"motored (the trace departs {100 * asym:.1f} % of its rise from "
                                                   f"its mirror image about {axis:+.1f} deg; fired: more than "
                                                   f"{100 * MOTORED_MAX_ASYMMETRY:g} %)"))
@@ -983,7 +1004,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
                 rejected.append((kc, cyl, res))
                 continue
             # TDC at theta = centre + res["tdc"] = nominal tdc0 - offset (index frame)  ->  offset
-            per[cyl].append(_wrap_180(-(guess + res["tdc"])))
+            per[cyl].append(_wrap_180(frame_offset_deg - (guess + res["tdc"])))
             socs.append(res["soc"])
             cycle_of.setdefault(cyl, []).append(kc)
     _drop_outliers(per, cycle_of, rejected)
@@ -1041,24 +1062,26 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
     the ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
+    Where the TDC lies more than :data:`REPEG_SHIFT_DEG` from the frame, the first estimate is made on
+    cylinder-cycles pegged again each about its own rough TDC (:func:`_repegged`); the processing's
+    pegging, placed in the wrong frame, still bends them within the cycle, and that estimate can be
+    off by most of a degree (a four-cylinder's 36-2-1 wheel: 77.24 deg for 78). The recording is then
+    processed again in the frame of that estimate, and the answer is the estimate there.
+
     Raises
     ------
     TdcError
         No cylinder pressure came out of processing.
     """
-    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg, progress=progress,
-                                                        adc_clock_ppm=adc_clock_ppm)
-    if cont is None:
-        raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
-                       f"revolution excluded{': ' + skipped[0] if skipped else ''})")
-    first, step, p_bar = cont
-    shift = _rough_tdc_shift_deg(config.geometry, first, step, p_bar, config.cylinders)
-    fitted = p_bar if shift is None or not abs(shift) > REPEG_SHIFT_DEG else _repegged(
-        config.geometry, first, step, p_bar, config.cylinders, shift_deg=shift)
-    res = fired_tdc_from_pressure(config.geometry, first, step, fitted, cylinders=config.cylinders)
-    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
-                                              config.cylinders)
+    def in_frame(frame_offset_deg: float) -> tuple:
+        return _fired_in_frame(path, frame_offset_deg, calibration=calibration, engine=engine, step_deg=step_deg,
+                               progress=progress, adc_clock_ppm=adc_clock_ppm)
+
+    res, info, skipped, repegged = in_frame(0.0)
+    if repegged and math.isfinite(res.offset_deg):
+        again, info, skipped, _ = in_frame(res.offset_deg)
+        if math.isfinite(again.offset_deg):
+            res = again
     if res.channel_order is not None:
         res.warnings.append(res.channel_order)
     tp = info.test_point
@@ -1071,13 +1094,40 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     return res
 
 
+def _fired_in_frame(path: str | Path, frame_offset_deg: float, *,
+                    calibration: EncoderCalibration | ToothCalibration | None, engine: EngineDescription | None,
+                    step_deg: float, progress: bool, adc_clock_ppm: float) -> tuple:
+    """The fired-cycle estimate of ``path`` processed with the TDC offset ``frame_offset_deg`` (0: the
+    index frame): (result, recording info, excluded-revolution details, whether the traces were pegged
+    again, :data:`REPEG_SHIFT_DEG`)."""
+    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
+                                                        step_deg=step_deg, progress=progress,
+                                                        frame_offset_deg=frame_offset_deg,
+                                                        adc_clock_ppm=adc_clock_ppm)
+    if cont is None:
+        raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
+                       f"revolution excluded{': ' + skipped[0] if skipped else ''})")
+    first, step, p_bar = cont
+    shift = _rough_tdc_shift_deg(config.geometry, first, step, p_bar, config.cylinders)
+    fitted = p_bar
+    if shift is not None and abs(shift) > REPEG_SHIFT_DEG:
+        fitted = _repegged(config.geometry, first, step, p_bar, config.cylinders, shift_deg=shift)
+    repegged = fitted is not p_bar
+    res = fired_tdc_from_pressure(config.geometry, first, step, fitted, cylinders=config.cylinders,
+                                  frame_offset_deg=frame_offset_deg)
+    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                              config.cylinders)
+    return res, info, skipped, repegged
+
+
 # ---- a stated offset against the fired cycles (crankpress process) -------------------------------
 #: A stated TDC offset further than this from the fired-cycle estimate is warned about, deg. The
-#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.38 .. +0.19 deg on the
+#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.54 .. +0.08 deg on the
 #: simulator's fired recordings, plus up to -0.9 deg of bias from wall heat loss and blow-by on a real
-#: engine, so |error| <= 1.3 deg; the median of at least FIRED_MIN_CYCLES cylinder-cycles whose spread
-#: is at most FIRED_MAX_STD_DEG (2 deg) is off by at most 2 / sqrt(3) = 1.2 deg more at one standard
-#: error. 3 deg clears both (2.5 deg), and an offset wrong by 3 deg moves IMEP by several percent.
+#: engine (or +0.9 deg from a sensor's thermal shock), so |error| <= 1.5 deg; the median of at least
+#: FIRED_MIN_CYCLES cylinder-cycles whose spread is at most FIRED_MAX_STD_DEG (2 deg) is off by at most
+#: 2 / sqrt(3) = 1.2 deg more at one standard error. 3 deg clears both (2.7 deg), and an offset wrong by
+#: 3 deg moves IMEP by several percent.
 TDC_DISAGREE_DEG = 3.0
 #: Cylinder-cycles the check fits (of the first engine cycles of the record): FIRED_MIN_CYCLES with
 #: room for two rejected ones.
@@ -1242,15 +1292,16 @@ def angle_zero_warning(geom: EngineGeometry, zero_deg: float, blocks: Sequence[C
     TDC offset entered there); a wrong one moves every angle, MFB and the IMEP (25 deg: net IMEP
     +125 %) while Pmax barely changes. The estimate is :func:`fired_check`'s; where the pressure peaks
     lie further from the assumed TDCs than :data:`PEAK_AFTER_TDC_MAX_DEG` (a zero hundreds of degrees
-    off, the gas-exchange TDC's 360), beyond the fit's search range, the cycles are fitted again where
-    the peaks put the TDC. The warning gives the ``zero_deg`` to set.
+    off, the gas-exchange TDC's 360), beyond the fit's search range, the cycles are fitted where the
+    peaks put the TDC. The warning gives the ``zero_deg`` to set.
     """
-    res = fired_check(geom, blocks, cylinders)
+    peak = _peak_after_tdc_deg(geom, blocks, cylinders)
     shift_deg = 0.0
-    if res is None or res.usable() is not None:
-        peak = _peak_after_tdc_deg(geom, blocks, cylinders)
-        if peak is None or -PEAK_AFTER_TDC_MAX_DEG <= peak <= PEAK_AFTER_TDC_MAX_DEG:
+    if peak is None or -PEAK_AFTER_TDC_MAX_DEG <= peak <= PEAK_AFTER_TDC_MAX_DEG:
+        res = fired_check(geom, blocks, cylinders)
+        if res is None or res.usable() is not None:
             return None
+    else:  # (a fit there could fit the cycle 360 deg away, and the offset is known modulo 360 deg)
         step = blocks[0].step_deg
         shift_deg = step * round((peak - PEAK_AFTER_TDC_TYPICAL_DEG) / step)
         res = fired_check(geom, [replace(b, theta0_deg=b.theta0_deg - shift_deg) for b in blocks], cylinders)

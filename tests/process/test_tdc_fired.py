@@ -25,8 +25,14 @@ OTHER = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "co
 #: Four cylinders, firing order 1-3-4-2, CR 11.5.
 FOUR = {"engine": {"bore_m": 0.082, "stroke_m": 0.0755, "conrod_m": 0.144, "compression_ratio": 11.5,
                    "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)}, "crank_train": {"j0_kg_m2": 0.12}}
-#: (index offset, speed, load, simulator overrides)
-CASES = {"a": (-1.5, 1200.0, 15.0, {}), "b": (0.7, 2000.0, 30.0, OTHER), "c": (20.0, 1500.0, 8.0, OTHER)}
+#: The same with every cylinder indicated.
+FOUR_INDICATED = {**FOUR, "adc": {"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4")}}
+#: (index offset, speed, load, simulator overrides); "d": the frame 1.5 deg off puts the processing's pegging
+#: 0.1-0.2 bar off, which the apparent heat release took as heat all through the compression ("combustion too
+#: early" for most cylinder-cycles; the rest 2-8 deg off) before the start of combustion was found on each
+#: trace pegged on its own compression
+CASES = {"a": (-1.5, 1200.0, 15.0, {}), "b": (0.7, 2000.0, 30.0, OTHER), "c": (20.0, 1500.0, 8.0, OTHER),
+         "d": (-1.5, 1200.0, 15.0, FOUR_INDICATED)}
 #: Motored (fuel cut), the same offsets: (index offset, speed, simulator overrides)
 MOTORED = {"ma": (-1.5, 1200.0, {}), "mb": (0.7, 2500.0, OTHER), "mc": (20.0, 1800.0, FOUR)}
 

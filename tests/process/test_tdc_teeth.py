@@ -20,6 +20,10 @@ from crankpress.recording.recorder import Recorder
 #: Three cylinders, 999 cc, compression ratio 10.5 (not the simulator's default engine).
 OTHER = {"engine": {"bore_m": 0.0719, "stroke_m": 0.082, "conrod_m": 0.1375, "compression_ratio": 10.5,
                     "n_cylinders": 3}, "crank_train": {"j0_kg_m2": 0.09}}
+#: Four cylinders, firing order 1-3-4-2, CR 11.5, every cylinder indicated.
+FOUR = {"engine": {"bore_m": 0.082, "stroke_m": 0.0755, "conrod_m": 0.144, "compression_ratio": 11.5,
+                   "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)}, "crank_train": {"j0_kg_m2": 0.12},
+        "adc": {"channels": ("p_cyl1", "p_cyl2", "p_cyl3", "p_cyl4")}}
 #: name -> (tooth 0 after firing TDC (the offset), wheel, recording kind, speed, load, simulator overrides, motored)
 CASES = {"f60": (-1.5, "60-2", "can_frames", 1200.0, 15.0, {}, False),
          "f3621": (0.7, "36-2-1", "sampled_wheel", 2000.0, 30.0, OTHER, False),
@@ -30,7 +34,10 @@ CASES = {"f60": (-1.5, "60-2", "can_frames", 1200.0, 15.0, {}, False),
          # each cycle again where its peaks put the TDC
          "f60far": (150.0, "60-2", "can_frames", 1400.0, 20.0, {}, False),
          "f3621far": (-100.0, "36-2-1", "sampled_wheel", 2200.0, 25.0, OTHER, False),
-         "m3621far": (115.0, "36-2-1", "sampled_wheel", 1300.0, 0.0, OTHER, True)}
+         "m3621far": (115.0, "36-2-1", "sampled_wheel", 1300.0, 0.0, OTHER, True),
+         # a four-cylinder: the first estimate, on cylinder-cycles pegged again about their own rough TDC, was
+         # 0.47 deg early (spread 1.1 deg) before the record was processed again in the frame it gave
+         "f3621four": (78.0, "36-2-1", "sampled_wheel", 1000.0, 10.0, FOUR, False)}
 TIMER_HZ = 10e6
 
 
@@ -38,7 +45,8 @@ def write_tooth_recording(path, first_tooth_deg, pattern, kind, rpm, load, over,
     """The simulator's run as a tooth-wheel recording: the wheel's tooth times (10 MHz, 24-bit timer, blocks
     of 0.1 s, gap flags as the wheel's sync events) and the ADC blocks, with the engine but no encoder,
     index angle or mode in the metadata (``truth``: the simulator's mean net IMEP)."""
-    cfg = SimConfig().replace(adc={"sample_rate_hz": 25e3}, **over)
+    cfg = SimConfig().replace(adc={"sample_rate_hz": 25e3, **over.get("adc", {})},
+                              **{k: v for k, v in over.items() if k != "adc"})
     if motored:
         cfg = cfg.replace(combustion={"motored": True})
     bed = SimTestBed(cfg, speed_rpm=rpm, load_nm=load, cycles=cycles, seed=seed)
