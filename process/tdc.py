@@ -341,6 +341,10 @@ FIRED_WINDOW_MAX_END_DEG = 30.0
 SOC_FRACTION = 0.005
 #: A fit window shorter than this (combustion starts too early) rejects the cycle, deg.
 FIRED_MIN_WINDOW_DEG = 40.0
+#: The first, coarsest search of :func:`analyse_fired_cycle` fits the trace at this spacing (every
+#: sample of a finer grid but one in ``round(1 / step)``), deg: two thirds of the trials are made
+#: there, and they only place the finer searches.
+COARSE_FIT_SPACING_DEG = 1.0
 #: Bounds of the polytropic exponent of the fit.
 POLYTROPIC_N_BOUNDS = (1.05, 1.6)
 
@@ -608,7 +612,8 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
         return "incomplete trace (an excluded revolution or the end of the record)"
     d = guess_deg
     lo, hi = search_deg
-    for step in steps_deg:
+    spacing = float(x_deg[1] - x_deg[0]) if x_deg.size > 1 else 1.0
+    for level, step in enumerate(steps_deg):
         soc = _soc_deg(geom, x_deg, p_bar, d, 1.32)
         if not math.isfinite(soc):
             return "no combustion (no heat release: a motored cycle)"
@@ -618,6 +623,9 @@ def analyse_fired_cycle(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarr
             return f"combustion too early for a compression fit (start {soc - d:+.1f} deg from TDC)"
         win = (x_deg >= start) & (x_deg <= end)
         x, p = x_deg[win], p_bar[win]
+        if level == 0:  # the coarse search only places the finer ones (+-10 of their steps about its best)
+            thin = max(1, int(round(COARSE_FIT_SPACING_DEG / spacing)))
+            x, p = x[::thin], p[::thin]
         grid = d + np.arange(lo, hi + 1e-9, step)
         rss = _polytropic_rss_grid(geom.cylinder_volume_m3(x[None, :] - grid[:, None]), p)
         j = int(np.argmin(rss))
@@ -1062,26 +1070,41 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
     the ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
 
-    Where the TDC lies more than :data:`REPEG_SHIFT_DEG` from the frame, the first estimate is made on
-    cylinder-cycles pegged again each about its own rough TDC (:func:`_repegged`); the processing's
-    pegging, placed in the wrong frame, still bends them within the cycle, and that estimate can be
-    off by most of a degree (a four-cylinder's 36-2-1 wheel: 77.24 deg for 78). The recording is then
-    processed again in the frame of that estimate, and the answer is the estimate there.
+    Where the median cycles' peaks put the TDC more than :data:`REPEG_SHIFT_DEG` from the frame, the
+    processing pegged the traces in a frame far from their TDC, which bends them within the cycle;
+    the recording is then processed again in the frame of the TDC the peaks give (a few degrees off:
+    the estimate does not depend on the frame within +-10 deg), and fitted there.
 
     Raises
     ------
     TdcError
         No cylinder pressure came out of processing.
     """
-    def in_frame(frame_offset_deg: float) -> tuple:
-        return _fired_in_frame(path, frame_offset_deg, calibration=calibration, engine=engine, step_deg=step_deg,
-                               progress=progress, adc_clock_ppm=adc_clock_ppm)
+    def processed(frame_offset_deg: float) -> tuple:
+        config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
+                                                            step_deg=step_deg, progress=progress,
+                                                            frame_offset_deg=frame_offset_deg,
+                                                            adc_clock_ppm=adc_clock_ppm)
+        if cont is None:
+            raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
+                           f"revolution excluded{': ' + skipped[0] if skipped else ''})")
+        first, step, p_bar = cont
+        return config, info, cont, skipped, _rough_tdc_shift_deg(config.geometry, first, step, p_bar,
+                                                                 config.cylinders)
 
-    res, info, skipped, repegged = in_frame(0.0)
-    if repegged and math.isfinite(res.offset_deg):
-        again, info, skipped, _ = in_frame(res.offset_deg)
-        if math.isfinite(again.offset_deg):
-            res = again
+    frame = 0.0
+    config, info, cont, skipped, shift = processed(frame)
+    if shift is not None and abs(shift) > REPEG_SHIFT_DEG:
+        frame = _wrap_180(frame - shift)  # the TDC lies ``shift`` after where the frame puts it
+        config, info, cont, skipped, shift = processed(frame)
+    first, step, p_bar = cont
+    fitted = p_bar
+    if shift is not None and abs(shift) > REPEG_SHIFT_DEG:  # (not expected in the frame the peaks gave)
+        fitted = _repegged(config.geometry, first, step, p_bar, config.cylinders, shift_deg=shift)
+    res = fired_tdc_from_pressure(config.geometry, first, step, fitted, cylinders=config.cylinders,
+                                  frame_offset_deg=frame)
+    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
+                                              config.cylinders)
     if res.channel_order is not None:
         res.warnings.append(res.channel_order)
     tp = info.test_point
@@ -1092,32 +1115,6 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     if skipped:
         res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
     return res
-
-
-def _fired_in_frame(path: str | Path, frame_offset_deg: float, *,
-                    calibration: EncoderCalibration | ToothCalibration | None, engine: EngineDescription | None,
-                    step_deg: float, progress: bool, adc_clock_ppm: float) -> tuple:
-    """The fired-cycle estimate of ``path`` processed with the TDC offset ``frame_offset_deg`` (0: the
-    index frame): (result, recording info, excluded-revolution details, whether the traces were pegged
-    again, :data:`REPEG_SHIFT_DEG`)."""
-    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                        step_deg=step_deg, progress=progress,
-                                                        frame_offset_deg=frame_offset_deg,
-                                                        adc_clock_ppm=adc_clock_ppm)
-    if cont is None:
-        raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
-                       f"revolution excluded{': ' + skipped[0] if skipped else ''})")
-    first, step, p_bar = cont
-    shift = _rough_tdc_shift_deg(config.geometry, first, step, p_bar, config.cylinders)
-    fitted = p_bar
-    if shift is not None and abs(shift) > REPEG_SHIFT_DEG:
-        fitted = _repegged(config.geometry, first, step, p_bar, config.cylinders, shift_deg=shift)
-    repegged = fitted is not p_bar
-    res = fired_tdc_from_pressure(config.geometry, first, step, fitted, cylinders=config.cylinders,
-                                  frame_offset_deg=frame_offset_deg)
-    res.channel_order = channel_order_problem(first, step, p_bar, config.cycles_config().firing_tdc_deg,
-                                              config.cylinders)
-    return res, info, skipped, repegged
 
 
 # ---- a stated offset against the fired cycles (crankpress process) -------------------------------

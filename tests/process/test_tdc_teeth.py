@@ -36,7 +36,7 @@ CASES = {"f60": (-1.5, "60-2", "can_frames", 1200.0, 15.0, {}, False),
          "f3621far": (-100.0, "36-2-1", "sampled_wheel", 2200.0, 25.0, OTHER, False),
          "m3621far": (115.0, "36-2-1", "sampled_wheel", 1300.0, 0.0, OTHER, True),
          # a four-cylinder: the first estimate, on cylinder-cycles pegged again about their own rough TDC, was
-         # 0.47 deg early (spread 1.1 deg) before the record was processed again in the frame it gave
+         # 0.47 deg early (spread 1.1 deg) before the record was processed again in the frame its peaks give
          "f3621four": (78.0, "36-2-1", "sampled_wheel", 1000.0, 10.0, FOUR, False)}
 TIMER_HZ = 10e6
 
