@@ -260,9 +260,11 @@ class EngineDescription:
         """The engine as plain data (SI units, deg; ``tdc_offset_deg`` only when known): what
         the engine is, e.g. a model's validity range, equal for equal engines. With
         ``with_source``, the ``engine`` section of a recording's metadata: also ``source``,
-        the :class:`EngineSource` value, which :meth:`from_metadata` reads back, and ``pegging``
+        the :class:`EngineSource` value, which :meth:`from_metadata` reads back, ``pegging``
         when it is not ``auto`` (how the recorded pressure is to be pegged travels with it: an
-        absolute sensor, a trace pegged already; not part of what the engine is)."""
+        absolute sensor, a trace pegged already; not part of what the engine is) and ``sensors``
+        when it states channel scalings (an import or a recording made with ``--engine`` keeps
+        them, so that ``process`` without ``--engine`` scales the channels as with it)."""
         md = self.geometry.to_dict()
         md.update(crankcase_pressure_bar=self.crankcase_pressure_bar)
         if self.tdc_offset_deg is not None:
@@ -272,6 +274,8 @@ class EngineDescription:
             md["source"] = self.source.value
             if self.pegging.get("method", "auto") != "auto":
                 md["pegging"] = dict(self.pegging)
+            if self.sensors:  # the channel scalings stated with it travel with it too (``process`` applies them)
+                md["sensors"] = {ch: dict(t) for ch, t in self.sensors.items()}
         return md
 
     @classmethod
@@ -308,10 +312,12 @@ class EngineDescription:
                 raise EngineFileError(f"{where}: source = {engine.get('source')!r}; valid: "
                                       f"{', '.join(s.value for s in EngineSource)}") from None
         pegging = _pegging(f"{where}.pegging", engine.get("pegging", {"method": "auto"}))
+        sensors = _sensors(f"{where} [sensors]", engine.get("sensors", {}))
         return cls(geo, None if offset is None else _number(where, "tdc_offset_deg", offset, lo=-360.0, hi=360.0),
                    None if corr is None else tuple(_number_list(where, "cylinder_tdc_offset_deg", corr, n)),
                    _number(where, "crankcase_pressure_bar", engine.get("crankcase_pressure_bar", 1.0), lo=0.0),
-                   pegging=pegging, name=str(engine.get("name", "default")), origin=origin, source=source)
+                   pegging=pegging, sensors=sensors, name=str(engine.get("name", "default")), origin=origin,
+                   source=source)
 
     # ---- files ---------------------------------------------------------------------------
     @classmethod

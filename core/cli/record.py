@@ -251,7 +251,7 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
-    stated = engine_override(args)  # its [sensors] are not in the recording's metadata
+    stated = engine_override(args)  # (the recording's engine section holds it too, its [sensors] with it)
     adc = adc_correction(info, stated if stated is not None else info.engine,
                          stated=f"--engine {args.engine}" if stated is not None else "the recording's engine")
     for line in adc.notes:

@@ -152,10 +152,17 @@ def test_live_record_applies_the_engine_files_sensor_scaling_as_process(tmp_path
     assert meta["provenance"]["channel_scaling"] == {"p_cyl3": {"unit_per_volt": pytest.approx(k * recorded_upv)}}
     assert next(c for c in meta["sensors"]["adc"]["channels"]
                 if c["name"] == "p_cyl3")["unit_per_volt"] == pytest.approx(k * recorded_upv)
-    # against the recording as it is (no --engine): cylinder 3's pegged Pmax is k times its rise above the
-    # pegged pressure at intake BDC (two-BDC pegging to the manifold: p_k = k p + (1 - k) p_man), so the
-    # manifold pressure that rise implies is an intake's and the same in every cycle; the others are unchanged
-    _process(capsys, raw, tmp_path / "plain.mcap")
+    # the raw recording keeps the --engine description it was made with, its [sensors] too: processed
+    # without --engine, the same figures as with it
+    again = _process(capsys, raw, tmp_path / "again.mcap")
+    assert f"channel p_cyl3 scaled as the recording's engine states (unit_per_volt {k * recorded_upv:g}" in again
+    assert messages_by_topic(tmp_path / "again.mcap")["/derived/cycles"] == want["/derived/cycles"]
+    # against the recording's gain (an --engine without [sensors]): cylinder 3's pegged Pmax is k times its
+    # rise above the pegged pressure at intake BDC (two-BDC pegging to the manifold: p_k = k p + (1 - k) p_man),
+    # so the manifold pressure that rise implies is an intake's and the same in every cycle; the others are
+    # unchanged
+    _process(capsys, raw, tmp_path / "plain.mcap", "--engine", str(_engine(tmp_path / "plain.toml",
+                                                                           tdc_offset_deg=50.0)))
 
     def pmax(path: Path) -> dict[tuple[int, int], float]:
         return {(b.cycle, b.cylinder): b.pmax_bar for b in open_recording(path).blocks("/derived/cycles")

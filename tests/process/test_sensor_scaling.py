@@ -51,6 +51,41 @@ def test_an_engine_description_scales_its_channels(tmp_path):
     assert chan["unit_per_volt"] == pytest.approx(1.2 * true_upv)
 
 
+def test_an_import_keeps_the_engine_descriptions_sensor_scaling(tmp_path, capsys):
+    """A TDMS export whose cylinder 1 states 10 bar/V for the sensor's 15, imported with ``--engine`` whose
+    ``[sensors.p_cyl1]`` states 15: the recording keeps the scaling with its engine, and ``process`` without
+    ``--engine`` applies it (before, the import kept the geometry but dropped [sensors]: Pmax read 2/3)."""
+    import sys
+    from pathlib import Path
+
+    from crankpress.cli import main
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "helpers"))
+    from tdms import MAP, _write_tdms
+
+    raw = tmp_path / "raw.mcap"
+    record(SimTestBed(SimConfig(), speed_rpm=1200.0, load_nm=15.0, cycles=20, seed=4), raw, progress=False)
+
+    def wrong_gain(j, ch, props):
+        return dict(props, unit_per_volt=10.0) if ch.name == "p_cyl1" else props
+
+    daq = _write_tdms(tmp_path / "daq.tdms", open_recording(raw), channel_props=wrong_gain)
+    (tmp_path / "map.toml").write_text(MAP)
+    engine = tmp_path / "e.toml"
+    engine.write_text(f"[engine]\ntdc_offset_deg = {SimConfig().encoder.index_angle_deg:g}\n"
+                      "[sensors.p_cyl1]\nunit = \"bar\"\nunit_per_volt = 15.0\n")
+    imported = tmp_path / "imp.mcap"
+    assert main(["import", str(daq), "--map", str(tmp_path / "map.toml"), "--engine", str(engine), "-o",
+                 str(imported), "-q"]) == 0
+    assert RecordingInfo.from_recording(open_recording(imported)).engine.sensors == {
+        "p_cyl1": {"unit": "bar", "unit_per_volt": 15.0}}
+    capsys.readouterr()
+    assert main(["process", str(imported), "-o", str(tmp_path / "p.mcap"), "-q"]) == 0
+    assert "channel p_cyl1 scaled as the recording's engine states (unit_per_volt 15" in capsys.readouterr().out
+    errors = _pmax_errors_pct(raw, tmp_path / "p.mcap", 1)
+    assert len(errors) > 15 and abs(errors.mean()) < 0.5  # the sensor's scaling: right (2/3 of it: -33 %)
+
+
 @pytest.mark.parametrize(("table", "message"), [
     ('[sensors.p_cyl9]\nunit_per_volt = 20.0\n', "which the recording does not have"),
     ('[sensors.p_cyl1]\nunit = "psi"\nunit_per_volt = 20.0\n', "state unit_per_volt in bar per volt"),
