@@ -12,6 +12,8 @@ serialising and compressing in a writer thread unless told otherwise.
 from __future__ import annotations
 
 import hashlib
+import itertools
+import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -44,13 +46,42 @@ WRITE_BATCH_BLOCKS = 32
 WRITE_BEHIND_BATCHES = 16
 
 
-def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
-    """SHA-256 of a file (hex), read in ``chunk``-byte pieces."""
+def sha256_of(path: str | Path, chunk: int = 1 << 20, stop: threading.Event | None = None) -> str:
+    """SHA-256 of a file (hex), read in ``chunk``-byte pieces (until ``stop`` is set, if given: then of
+    the part read)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
-        while data := f.read(chunk):
+        while not (stop is not None and stop.is_set()) and (data := f.read(chunk)):
             h.update(data)
     return h.hexdigest()
+
+
+class Sha256Beside:
+    """:func:`sha256_of` ``path`` in a thread from construction on (reading and hashing a file release
+    the GIL): :meth:`result` waits for the digest (raising the thread's error), :meth:`cancel` stops it."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._stop = threading.Event()
+        self._result: list = []
+
+        def work() -> None:
+            try:
+                self._result.append(sha256_of(path, stop=self._stop))
+            except BaseException as exc:  # raised by result()
+                self._result.append(exc)
+
+        self._thread = threading.Thread(target=work, name="crankpress-sha256", daemon=True)
+        self._thread.start()
+
+    def result(self) -> str:
+        self._thread.join()
+        if isinstance(self._result[0], BaseException):
+            raise self._result[0]
+        return self._result[0]
+
+    def cancel(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def frame_of(config: PipelineConfig) -> str:
@@ -151,7 +182,8 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
                   source_sha256: str | None = None, overlap: bool = True,
                   warnings: Callable[[], list[str]] | None = None) -> None:
     """Write ``blocks`` to a new derived recording ``dst`` of the raw file ``source`` (its SHA-256
-    ``source_sha256``, when the caller has it already; else read here).
+    ``source_sha256``, when the caller has it already; else hashed in a thread, :class:`Sha256Beside`,
+    while the chain makes its first block: the file is opened once that is made).
 
     ``warnings`` is called once every block is written, before the file is finished: the warnings of
     the whole run (known only then), stored in the section
@@ -174,10 +206,19 @@ def write_derived(dst: str | Path, blocks: Iterable[Block], config: PipelineConf
         ``dst`` is ``source`` (refused even with ``overwrite``).
     """
     source_path, dst_path = Path(source), Path(dst)
+    hashing = Sha256Beside(source_path) if source_sha256 is None else None
+    blocks = iter(blocks)
+    try:
+        first = next(blocks, None)  # (the reading and the chain start here)
+        sha256 = source_sha256 if hashing is None else hashing.result()
+    except BaseException:
+        if hashing is not None:
+            hashing.cancel()
+        raise
     with open_derived(dst_path, config, source_metadata=source_metadata, source_name=source_path.name,
-                      source_sha256=source_sha256 if source_sha256 is not None else sha256_of(source_path),
-                      overwrite=overwrite, inputs=(source_path,),
+                      source_sha256=sha256, overwrite=overwrite, inputs=(source_path,),
                       provenance=provenance) as out:
+        blocks = blocks if first is None else itertools.chain((first,), blocks)
         if not overlap:
             for d in blocks:
                 out.write(d)

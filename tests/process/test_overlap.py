@@ -21,6 +21,7 @@ from crankpress.acquire.capture import record
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.background import Behind, ahead
 from crankpress.cli import main
+from crankpress.process.derived import Sha256Beside, sha256_of
 from crankpress.process.offline import process_recording
 from crankpress.recording.reader import IncompleteRecordingError, RecordingError, open_recording
 from crankpress.recording.recorder import Recorder
@@ -110,6 +111,25 @@ def test_truncated_file_is_the_same_error_in_both_modes(raw, tmp_path):
         errors.append(str(exc.value))
         assert not (tmp_path / "der.mcap").exists() and crankpress_threads() == []
     assert errors[0] == errors[1] and "cut off" in errors[0] and str(cut) in errors[0]
+
+
+def test_the_source_is_hashed_beside_the_first_blocks(raw, tmp_path):
+    """The derived file's ``source_sha256`` is hashed in a thread while the chain makes its first block:
+    the file's digest (hashlib's of its bytes), its thread gone after; cancelled, it stops at its next
+    chunk (a failure before the first block leaves no thread, above)."""
+    import hashlib
+
+    path = raw["encoder"]
+    want = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert Sha256Beside(path).result() == sha256_of(path) == want
+    process_recording(path, tmp_path / "der.mcap", progress=False)
+    assert open_recording(tmp_path / "der.mcap").metadata["provenance"]["source_sha256"] == want
+    stopped = Sha256Beside(path)
+    stopped.cancel()
+    assert crankpress_threads() == []
+    stop = threading.Event()
+    stop.set()
+    assert sha256_of(path, stop=stop) == hashlib.sha256(b"").hexdigest()  # stopped before its first chunk
 
 
 def test_writer_thread_failure_is_raised_and_leaves_no_file(raw, tmp_path, monkeypatch):
