@@ -547,17 +547,13 @@ def bounded_minimum(func: Callable[[float], float], lo: float, hi: float, *, xat
 PEG_WINDOW_DEG = (-100.0, -30.0)
 
 
-def _polytropic_dp(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float) -> float:
+def _polytropic_dp(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
     """The offset ``dp`` of ``p = C V(x - d)^-n + dp`` fitted over :data:`PEG_WINDOW_DEG` about the trial
-    TDC ``d``, ``n`` the trace's own (:func:`_polytropic_fit`), bar; 0 with fewer than 10 points or a gap
-    there. (With ``n`` fixed at 1.32 instead, a compression of another index is pegged off by the
-    difference: the 999 cc engine's TDC came out up to 0.54 deg early at 8 N m, 0.20 with its own.)"""
+    TDC ``d`` (bar; 0 with fewer than 10 points or a gap there)."""
     fit = (x_deg >= d_deg + PEG_WINDOW_DEG[0]) & (x_deg <= d_deg + PEG_WINDOW_DEG[1])
     if np.count_nonzero(fit) < 10 or not np.all(np.isfinite(p_bar[fit])):
         return 0.0
-    v = geom.cylinder_volume_m3(x_deg[fit] - d_deg)
-    _, n = _polytropic_fit(v, p_bar[fit])
-    a = np.stack([v ** -n, np.ones(v.size)], axis=1)
+    a = np.stack([geom.cylinder_volume_m3(x_deg[fit] - d_deg) ** -n, np.ones(np.count_nonzero(fit))], axis=1)
     return float(np.linalg.lstsq(a, p_bar[fit], rcond=None)[0][1])
 
 
@@ -569,7 +565,7 @@ def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: 
     (a trace pegged 0.1 bar low releases heat all through the compression), and the processing's
     pegging is off wherever its frame is."""
     sel = (x_deg >= d_deg - 60.0) & (x_deg <= d_deg + 90.0)
-    x, p = x_deg[sel], p_bar[sel] - _polytropic_dp(geom, x_deg, p_bar, d_deg)
+    x, p = x_deg[sel], p_bar[sel] - _polytropic_dp(geom, x_deg, p_bar, d_deg, n)
     v = geom.cylinder_volume_m3(x - d_deg)
     pm, vm = 0.5 * (p[1:] + p[:-1]), 0.5 * (v[1:] + v[:-1])
     dq = n / (n - 1.0) * pm * np.diff(v) + vm * np.diff(p) / (n - 1.0)
@@ -1123,7 +1119,7 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
 
 # ---- a stated offset against the fired cycles (crankpress process) -------------------------------
 #: A stated TDC offset further than this from the fired-cycle estimate is warned about, deg. The
-#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.41 .. +0.11 deg on the
+#: estimator's error (docs/processing-pressure.md, "From fired cycles"): -0.54 .. +0.08 deg on the
 #: simulator's fired recordings, plus up to -0.9 deg of bias from wall heat loss and blow-by on a real
 #: engine (or +0.9 deg from a sensor's thermal shock), so |error| <= 1.5 deg; the median of at least
 #: FIRED_MIN_CYCLES cylinder-cycles whose spread is at most FIRED_MAX_STD_DEG (2 deg) is off by at most

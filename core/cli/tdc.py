@@ -142,7 +142,7 @@ def format_fired_summary(res: FiredTdcResult, source: Path, reference: str = "th
              f"  method: {res.method}",
              f"  median {res.offset_deg:+.3f} deg, spread {res.std_deg:.3f} deg std over {res.n} cylinder-cycles "
              f"(per cylinder: {per or '-'}); start of combustion found {res.soc_deg:+.1f} deg (median)",
-             "  known bias: on the simulator's fired cycles -0.4..+0.1 deg; heat loss and blow-by before combustion "
+             "  known bias: on the simulator's fired cycles -0.5..+0.1 deg; heat loss and blow-by before combustion "
              "(not simulated) put the estimate early by up to about the motored loss angle (0.5..1 deg), a sensor's "
              "thermal shock late (+0.9 deg at 0.3 bar; docs/processing-pressure.md)",
              f"  cylinder-cycles used {res.n}, rejected {len(res.rejected)}"]
