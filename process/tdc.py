@@ -867,7 +867,7 @@ class FiredTdcResult:
                     f"symmetric about their peak within {100 * MOTORED_MAX_ASYMMETRY:g} %): no combustion to fit; "
                     "the motored method (`crankpress tdc` without --fired) applies")
         if self.n < FIRED_MIN_CYCLES:
-            return (f"{self.n} usable fired cylinder-cycles (fewer than {FIRED_MIN_CYCLES}; "
+            return (f"{plural(self.n, 'usable fired cylinder-cycle')} (fewer than {FIRED_MIN_CYCLES}; "
                     f"{len(self.rejected)} rejected)")
         if not self.std_deg <= FIRED_MAX_STD_DEG:
             return f"the cycles disagree (std {self.std_deg:.2f} deg over {self.n} cylinder-cycles, more than " \
