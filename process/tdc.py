@@ -550,10 +550,10 @@ PEG_WINDOW_DEG = (-100.0, -30.0)
 def _polytropic_dp(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: float, n: float) -> float:
     """The offset ``dp`` of ``p = C V(x - d)^-n + dp`` fitted over :data:`PEG_WINDOW_DEG` about the trial
     TDC ``d`` (bar; 0 with fewer than 10 points or a gap there)."""
-    fit = (x_deg >= d_deg + PEG_WINDOW_DEG[0]) & (x_deg <= d_deg + PEG_WINDOW_DEG[1])
-    if np.count_nonzero(fit) < 10 or not np.all(np.isfinite(p_bar[fit])):
+    fit = np.flatnonzero((x_deg >= d_deg + PEG_WINDOW_DEG[0]) & (x_deg <= d_deg + PEG_WINDOW_DEG[1]))
+    if fit.size < 10 or not np.all(np.isfinite(p_bar[fit])):
         return 0.0
-    a = np.stack([geom.cylinder_volume_m3(x_deg[fit] - d_deg) ** -n, np.ones(np.count_nonzero(fit))], axis=1)
+    a = np.stack([geom.cylinder_volume_m3(x_deg[fit] - d_deg) ** -n, np.ones(fit.size)], axis=1)
     return float(np.linalg.lstsq(a, p_bar[fit], rcond=None)[0][1])
 
 
@@ -1210,8 +1210,8 @@ def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np
               cylinders: Sequence[int] | None, shift_deg: float = 0.0) -> np.ndarray:
     """``p_bar`` with every cylinder-cycle pegged again in a frame of its own: its TDC guessed 10 deg
     before its peak (within 90 deg of the nominal TDC moved by ``shift_deg``), a polytropic compression
-    ``C V^-1.32 + dp`` fitted from 100 to 30 deg before it and ``dp`` taken off. The pegging of the
-    processing was done in the frame of the stated offset, and if that is wrong, so is its pegging,
+    ``C V^-1.32 + dp`` fitted from 100 to 30 deg before it (:func:`_polytropic_dp`) and ``dp`` taken off.
+    The pegging of the processing was done in the frame of the stated offset, and if that is wrong, so is its pegging,
     which makes the apparent heat release start far too early (:func:`_soc_deg`) and rejects every cycle."""
     out = p_bar.copy()
     n, n_col = p_bar.shape
@@ -1225,11 +1225,7 @@ def _repegged(geom: EngineGeometry, first_index: int, step_deg: float, p_bar: np
             if near.size < 2 or not np.all(np.isfinite(p_bar[near, col])):
                 continue
             g = theta[near[int(np.argmax(p_bar[near, col]))]] - 10.0
-            fit = np.flatnonzero((theta >= g - 100.0) & (theta <= g - 30.0))
-            if fit.size < 10 or not np.all(np.isfinite(p_bar[fit, col])):
-                continue
-            a = np.stack([geom.cylinder_volume_m3(theta[fit] - g) ** -1.32, np.ones(fit.size)], axis=1)
-            dp = float(np.linalg.lstsq(a, p_bar[fit, col], rcond=None)[0][1])
+            dp = _polytropic_dp(geom, theta, p_bar[:, col], g, 1.32)
             span = (theta >= c - 360.0) & (theta < c + 360.0)
             out[span, col] -= dp
     return out
