@@ -386,26 +386,36 @@ def pressure_sample(config: PipelineConfig) -> Any:
 
 
 def end_of_run_warnings(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
-                        check_tdc_offset: bool, adc_clock_ppm: float = 0.0) -> list[str]:
+                        check_tdc_offset: bool, adc_clock_ppm: float = 0.0,
+                        unknown_offset_fix: str | None = None) -> list[str]:
     """The warnings of the checks at the end of a run, offline (:func:`process_recording`) and live
     (``record --process``) alike: :func:`pressure_checks` of ``sample`` (:func:`pressure_sample`, a
     listener of the chain) when the pressure was processed, the stated TDC offset checked with
     ``check_tdc_offset`` when one was processed with (an angle-domain export's ``zero_deg``); none without
     pressure.
-    ``src``: the raw recording (named in the commands the warnings advise)."""
+    ``src``: the raw recording (named in the commands the warnings advise); ``unknown_offset_fix``: what to
+    run when the chain had no TDC offset (:func:`pressure_checks`)."""
     if not config.with_pressure:
         return []
     stated = check_tdc_offset and config.tdc_offset_deg is not None
-    return pressure_checks(config, info, sample, src, stated_offset=stated, adc_clock_ppm=adc_clock_ppm)
+    return pressure_checks(config, info, sample, src, stated_offset=stated, adc_clock_ppm=adc_clock_ppm,
+                           unknown_offset_fix=unknown_offset_fix)
 
 
 def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, src: Path, *,
-                    stated_offset: bool, adc_clock_ppm: float = 0.0) -> list[str]:
+                    stated_offset: bool, adc_clock_ppm: float = 0.0,
+                    unknown_offset_fix: str | None = None) -> list[str]:
     """The warnings of the checks made on the first and last engine cycles the chain kept (``sample``,
     :class:`~crankpress.process.tdc.PressureSample`): the channel order against the firing order, the
     pegged pressure at intake BDC, and where the pressure is placed on the crank by its time (not an
     angle-domain export) the stated TDC offset (with ``stated_offset``) and the ADC's clock (placed by
-    ``adc_clock_ppm`` already)."""
+    ``adc_clock_ppm`` already).
+
+    Without a TDC offset (the chain counted from the index or the wheel frame) the pegging is done at
+    angles that are not the cylinders', so the intake BDC level says nothing of the sensor and is not
+    checked; with ``unknown_offset_fix`` (live ``record --process``, which estimates no offset) the first
+    warning says so, where the kept fired cycles put the TDC, and ``unknown_offset_fix``
+    (:func:`~crankpress.process.tdc.unknown_offset_warning`)."""
     from .pegging import intake_bdc_warning
     from .tdc import (
         angle_zero_warning,
@@ -413,12 +423,15 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
         clock_drift_warning,
         fired_check,
         stated_offset_warning,
+        unknown_offset_warning,
     )
 
     cycles = config.cycles_config()
     indicated = cycles.indicated
+    unknown = config.kind != "angle" and config.tdc_offset_deg is None
     order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated, [f"p_cyl{c}" for c in indicated])
-    bdc = intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated, cycles.pegging_method)
+    bdc = None if unknown else intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated,
+                                                  cycles.pegging_method)
     found = [order, bdc]
     if config.kind == "angle":
         zero = (info.metadata.get("angle_domain") or {}).get("zero_deg", 0.0)
@@ -428,6 +441,9 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
                 found = [misplaced]
     else:
         first = fired_check(config.geometry, sample.blocks, indicated)
+        if unknown and unknown_offset_fix is not None:
+            last = fired_check(config.geometry, list(sample.tail), indicated)
+            found.insert(0, unknown_offset_warning([first, last], offset_frame(config.kind), unknown_offset_fix))
         if stated_offset and config.tdc_offset_deg is not None and order is None:
             found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
                                                f"crankpress tdc {shell_word(src)} --fired", fired=first))
@@ -648,6 +664,11 @@ def tdc_command(src: str | Path, *, fired: bool, engine_path: str | Path | None 
     return " ".join([*parts, "-o", out])
 
 
+def offset_frame(chain: str) -> str:
+    """Where the angles of a chain ``"encoder"`` or ``"teeth"`` count from without a TDC offset."""
+    return "the index" if chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+
+
 def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = None, progress: bool = False,
                         say: Callable[[str], object] = _silent,
                         calibration_option: tuple[str, str | Path] | None = None,
@@ -667,7 +688,7 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
     stated = (override or info.engine).tdc_offset_deg
     if stated is not None or info.chain == "angle":  # angle: the axis states TDC
         return {}, ""
-    frame = "the index" if info.chain == "encoder" else "the wheel frame (0 = the first tooth after the gap)"
+    frame = offset_frame(info.chain)
     if not info.analog_channels:
         note = ("warning: no tdc_offset_deg stated (crank deg from the firing TDC of cylinder 1 to the index or "
                 f"reference tooth) and no pressure to estimate it from: angles count from {frame}")

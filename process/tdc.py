@@ -1264,6 +1264,23 @@ def stated_offset_warning(geom: EngineGeometry, stated_deg: float, blocks: Seque
             f"{TDC_DISAGREE_DEG:g} deg apart): every angle and IMEP may be wrong; check it with `{fix}`")
 
 
+def unknown_offset_warning(results: Sequence[FiredTdcResult | None], frame: str, fix: str) -> str:
+    """The warning of a run processed without a TDC offset (live ``record --process``): its figures
+    count from ``frame`` and are flagged TDC_UNKNOWN; where the fired cycles kept for the checks pin it
+    down (``results``: :func:`fired_check` of the first and of the last cycles, in that frame), the
+    offset they give (the mean of the usable ones by their cylinder-cycles); then ``fix``."""
+    usable = [r for r in results if r is not None and r.usable() is None]
+    head = (f"no tdc_offset_deg stated: the figures count from {frame}, so every angle, IMEP and the pegging "
+            "are off by the offset (each cycle flagged TDC_UNKNOWN)")
+    if not usable:
+        return f"{head}; {fix}"
+    n = sum(r.n for r in usable)
+    ref = usable[0].offset_deg
+    estimate = _wrap_180(ref + sum(_wrap_180(r.offset_deg - ref) * r.n for r in usable) / n)
+    return (f"{head}; the fired cycles kept for the checks put TDC at about {estimate:+.1f} deg "
+            f"({plural(n, 'cylinder-cycle')}); {fix}")
+
+
 #: The median pressure peak of fired cycles lies this far after firing TDC, at most, deg (and not more
 #: than the same before it: a misfire peaks at TDC): beyond, an export's zero is searched where the peaks
 #: put the TDC (:func:`angle_zero_warning`). Set before looking at data: a fired peak lies 5-25 deg after

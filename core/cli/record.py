@@ -239,9 +239,10 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     from ..process.adc import adc_correction
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
-    from ..process.offline import derived_source_metadata, end_of_run_warnings, pressure_sample
+    from ..process.offline import derived_source_metadata, end_of_run_warnings, offset_frame, pressure_sample
     from ..process.pipeline import LivePipeline, PipelineConfig
     from ..recording.info import RecordingInfo
+    from ..wording import shell_word
     from .engine import engine_override, warn_default_engine
 
     info = RecordingInfo.from_metadata({**source.recording_metadata(), **(extra or {})})
@@ -256,6 +257,12 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                          stated=f"--engine {args.engine}" if stated is not None else "the recording's engine")
     for line in adc.notes:
         print(line)
+    unknown_offset = config.kind != "angle" and config.tdc_offset_deg is None
+    if unknown_offset:
+        then = ("the end of the recording says where the fired cycles put TDC" if config.with_pressure
+                else "state it in the engine description ([engine] tdc_offset_deg, --engine)")
+        print(f"warning: no tdc_offset_deg stated: the live figures count from {offset_frame(config.kind)} and are "
+              f"flagged TDC_UNKNOWN; {then}")
     from ..recording.output import incomplete_path
     from .can_results import open_results_sink, refuse_without_pressure
 
@@ -280,7 +287,11 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                                             *viewer_listeners, *([sample] if config.with_pressure else [])]
 
     def checks(raw: Path) -> list[str]:  # the stated TDC offset is checked: record never estimates one
-        return end_of_run_warnings(config, info, sample, raw, check_tdc_offset=True)
+        options = "".join(f" {flag} {shell_word(str(v))}" for flag, v in (("--encoder", args.encoder),
+                                                                        ("--engine", args.engine)) if v)
+        fix = (f"`crankpress process {shell_word(str(raw))}{options}` estimates it over the whole recording and "
+               "processes the recording with it") if unknown_offset else None
+        return end_of_run_warnings(config, info, sample, raw, check_tdc_offset=True, unknown_offset_fix=fix)
 
     return LivePipeline(config, sinks=sinks, adc=adc), derived, results, checks
 

@@ -39,13 +39,14 @@ def _bed(path: Path, *, index_angle_deg: float = 0.0, clock_error_ppm: float = 0
     return path
 
 
-def _engine(path: Path, *, firing_tdc_deg=FIRING_1342, tdc_offset_deg: float, extra: str = "") -> Path:
-    """An engine description (``--engine``) of the four-cylinder engine, as a test bed's engineer writes it."""
+def _engine(path: Path, *, firing_tdc_deg=FIRING_1342, tdc_offset_deg: float | None, extra: str = "") -> Path:
+    """An engine description (``--engine``) of the four-cylinder engine, as a test bed's engineer writes it
+    (``tdc_offset_deg`` None: not stated)."""
     e = FOUR["engine"]
+    offset = "" if tdc_offset_deg is None else f"tdc_offset_deg = {tdc_offset_deg:g}\n"
     path.write_text(f"[engine]\nbore_mm = {e['bore_m'] * 1e3:g}\nstroke_mm = {e['stroke_m'] * 1e3:g}\n"
                     f"conrod_mm = {e['conrod_m'] * 1e3:g}\ncompression_ratio = {e['compression_ratio']:g}\n"
-                    f"cylinders = 4\nfiring_tdc_deg = {list(firing_tdc_deg)}\ntdc_offset_deg = {tdc_offset_deg:g}\n"
-                    + extra)
+                    f"cylinders = 4\nfiring_tdc_deg = {list(firing_tdc_deg)}\n{offset}" + extra)
     return path
 
 
@@ -108,6 +109,33 @@ def test_live_record_warns_as_process_of_the_same_raw_file(tmp_path, capsys, whe
     stored = RecordingInfo.from_recording(open_recording(tmp_path / "run_processed.mcap")).stored_warnings
     assert [w for w in stored if what in w] == [w for w in RecordingInfo.from_recording(
         open_recording(tmp_path / "offline.mcap")).stored_warnings if what in w] and len(stored) == 1
+
+
+@pytest.mark.parametrize(("wheel", "first_tooth_deg", "rpm"), [("60-2", 95.0, 1200.0), ("36-2-1", -140.0, 2600.0)])
+def test_live_record_without_a_tdc_offset_says_so_and_where_the_fired_cycles_put_it(tmp_path, capsys, wheel,
+                                                                                    first_tooth_deg, rpm):
+    """Tooth 0 of the wheel 95 (or -140) deg after the firing TDC of cylinder 1, recorded live with an engine
+    description that states no offset: the live chain counts from the wheel frame. The summary used to say
+    only that the pegged pressure at intake BDC read -18 bar, with the advice to check the compression ratio
+    and the channel's gain (the pegging was made at the wrong angles: the advice was wrong). Now the start
+    and the end say that the offset is unknown, the end where the fired cycles kept for the checks put the
+    TDC (the truth within 1.5 deg) and the ``process`` command that estimates it over the whole recording;
+    the intake BDC level is not checked in a frame that is not the cylinders'."""
+    bed = _bed(tmp_path / "bed.toml")
+    engine = _engine(tmp_path / "engine.toml", tdc_offset_deg=None)
+    raw = tmp_path / "run.mcap"
+    live = _record(capsys, "--source", "sim-teeth", "--config", str(bed), "--crank-wheel", wheel,
+                   "--first-tooth-deg", f"{first_tooth_deg:g}", "--engine", str(engine), "--rpm", f"{rpm:g}",
+                   "--load", "15", "--cycles", "40", "--seed", "3", "-o", str(raw))
+    assert "warning: no tdc_offset_deg stated: the live figures count from the wheel frame" in live, live
+    found = [w.replace("\n    ", " ") for w in _warnings(live) if "no tdc_offset_deg stated" in w]
+    assert len(found) == 1, live
+    estimate = float(re.search(r"put TDC at about ([-+0-9.]+) deg", found[0]).group(1))
+    assert estimate == pytest.approx(first_tooth_deg, abs=1.5)
+    assert f"`crankpress process {raw} --engine {engine}` estimates it" in found[0]
+    assert "intake BDC" not in live, live
+    flags = {m.flags for m in open_recording(tmp_path / "run_processed.mcap").blocks("/derived/cycles")}
+    assert flags and all(f & B.CycleFlag.TDC_UNKNOWN for f in flags)
 
 
 def test_live_record_warns_of_the_adc_clock_as_process(tmp_path, capsys):
