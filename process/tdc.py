@@ -1024,10 +1024,11 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
 
 def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None,
                           engine: EngineDescription | None, step_deg: float, progress: bool = False,
-                          frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0) -> tuple:
+                          frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0, again: bool = False) -> tuple:
     """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
     (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
-    a progress bar; ``adc_clock_ppm`` and ``engine``'s channel scalings: the analogue blocks'
+    a progress bar (``again``: labelled as the second pass, in the frame of ``frame_offset_deg``);
+    ``adc_clock_ppm`` and ``engine``'s channel scalings: the analogue blocks'
     :func:`~crankpress.process.adc.adc_correction`."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
@@ -1053,7 +1054,8 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
     pressure: list = []
     skipped: list[str] = []
     t0_ns, t1_ns = rec.time_range_ns()
-    with bar((t1_ns - t0_ns) / 1e9, f"analysing {Path(path).name}", quiet=not progress) as shown:
+    label = f"analysing {Path(path).name}" + (f" again, TDC near {frame_offset_deg:+.0f} deg" if again else "")
+    with bar((t1_ns - t0_ns) / 1e9, label, quiet=not progress) as shown:
         raw = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
         for d in run(track_data(raw, shown, every_s=0.5), config):
             if isinstance(d, B.CylinderPressure):
@@ -1084,7 +1086,7 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
         config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
                                                             step_deg=step_deg, progress=progress,
                                                             frame_offset_deg=frame_offset_deg,
-                                                            adc_clock_ppm=adc_clock_ppm)
+                                                            adc_clock_ppm=adc_clock_ppm, again=frame_offset_deg != 0.0)
         if cont is None:
             raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                            f"revolution excluded{': ' + skipped[0] if skipped else ''})")
