@@ -881,6 +881,18 @@ def _wrap_180(x_deg: float) -> float:
     return float(-((-x_deg + 180.0) % 360.0 - 180.0))
 
 
+def _unwrapped(per: dict[int, list[float]]) -> dict[int, list[float]]:
+    """``per``'s offsets (cylinder -> deg, each wrapped into (-180, 180]) moved by whole turns to lie
+    within 180 deg of their circular mean, so that their median and spread are those of the angles: an
+    offset near +-180 deg (a tooth 0 or an index half a turn from TDC) scatters across the wrap, and
+    -179.8 and +179.9 deg, 0.3 deg apart, would count 359.7 apart."""
+    allv = np.radians(np.concatenate([np.asarray(v, dtype=float) for v in per.values()])) if per else np.empty(0)
+    if allv.size == 0:
+        return per
+    ref = math.degrees(math.atan2(float(np.sum(np.sin(allv))), float(np.sum(np.cos(allv)))))
+    return {c: [ref + _wrap_180(v - ref) for v in vals] for c, vals in per.items()}
+
+
 def _drop_outliers(per: dict[int, list[float]], cycle_of: dict[int, list[int]],
                    rejected: list[tuple[int, int, str]]) -> None:
     """Move the cylinder-cycles beyond ``FIRED_OUTLIER_SIGMAS`` robust deviations of the median of
@@ -1015,6 +1027,7 @@ def fired_tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: fl
             per[cyl].append(_wrap_180(frame_offset_deg - (guess + res["tdc"])))
             socs.append(res["soc"])
             cycle_of.setdefault(cyl, []).append(kc)
+    per, motored = _unwrapped(per), _unwrapped(motored)
     _drop_outliers(per, cycle_of, rejected)
     stats = MethodStats("fired", {c: np.asarray(v) for c, v in per.items()})
     return FiredTdcResult(stats, rejected, soc_deg=float(np.median(socs)) if socs else math.nan,

@@ -132,11 +132,11 @@ def format_fired_summary(res: FiredTdcResult, source: Path, reference: str = "th
     :func:`format_tdc_summary`'s."""
     import numpy as np
 
-    from ..process.tdc import rejection_groups
+    from ..process.tdc import _wrap_180, rejection_groups
 
     speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
-    per = ", ".join(f"cyl {c} {float(np.median(v)):+.3f} ({len(v)})" for c, v in res.offsets.per_cylinder.items()
-                    if len(v))
+    per = ", ".join(f"cyl {c} {_wrap_180(float(np.median(v))):+.3f} ({len(v)})"
+                    for c, v in res.offsets.per_cylinder.items() if len(v))
     lines = [f"TDC offset from the fired cycles of {source} ({speed}mode {res.mode or 'unknown'}; processed in the "
              "index frame, on a tooth wheel the wheel frame):",
              f"  method: {res.method}",

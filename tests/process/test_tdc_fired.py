@@ -164,6 +164,32 @@ def test_tdc_on_motored_cycles(motored, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("phi", [-179.8, 179.9])
+def test_an_index_half_a_turn_from_tdc(tmp_path, phi, capsys):
+    """The index (or tooth 0) about 180 deg from the firing TDC of cylinder 1: the cylinder-cycles' offsets
+    scatter across the wrap at +-180 deg, and -179.9 and +179.9 deg are 0.2 deg apart, not 359.8. Before
+    their median and spread were taken on the angles as wrapped, the four-cylinder's at -179.5 deg had a
+    'spread' of 55 deg and `process` and `tdc --fired` refused the estimate."""
+    path = tmp_path / "half.mcap"
+    _record(path, phi, 1300.0, 12.0, FOUR_INDICATED, seed=5)
+    assert main(["tdc", str(path), "--fired", "-q"]) == 0
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
+    m = re.search(r"median ([-+0-9.]+) deg, spread ([0-9.]+) deg std over (\d+) cylinder-cycles "
+                  r"\(per cylinder: (.*?)\); start", out)
+    assert m, out
+    est, spread = float(m.group(1)), float(m.group(2))
+    assert abs((est - phi + 180.0) % 360.0 - 180.0) < 0.5 and spread < 1.0 and int(m.group(3)) >= 30
+    assert -180.0 < est <= 180.0
+    per = [float(v) for v in re.findall(r"cyl \d ([-+0-9.]+) \(", m.group(4))]  # each wrapped too
+    assert len(per) == 4 and all(-180.0 < v <= 180.0 and abs((v - phi + 180.0) % 360.0 - 180.0) < 1.0 for v in per)
+    assert main(["process", str(path), "-o", str(tmp_path / "half_p.mcap"), "-q"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    m = re.search(r"tdc_offset_deg = ([-+0-9.]+) deg \(median; spread ([0-9.]+) deg", out)
+    assert m, out
+    assert abs(float(m.group(1)) - est) < 0.01 and "TDC_UNKNOWN" not in out
+
+
+@pytest.mark.slow
 def test_no_estimate_no_plain_figure(tmp_path, capsys):
     """Too few cycles to estimate (one cylinder, three cycles) and no stated offset: every figure is flagged,
     no Pmax or IMEP is printed as a result, by `process` or by `info` of the processed file; `process`
