@@ -757,7 +757,7 @@ def find_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | Tooth
     TdcError
         No usable cylinder-cycle (the reasons are in the message).
     """
-    config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
+    config, info, cont, skipped, _ = _index_frame_pressure(path, calibration=calibration, engine=engine,
                                                         step_deg=step_deg, progress=progress,
                                                         frame_offset_deg=expected_offset_deg,
                                                         adc_clock_ppm=adc_clock_ppm)
@@ -1039,10 +1039,10 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
                           engine: EngineDescription | None, step_deg: float, progress: bool = False,
                           frame_offset_deg: float = 0.0, adc_clock_ppm: float = 0.0, again: bool = False) -> tuple:
     """Process ``path`` in the index frame (``frame_offset_deg`` = 0), or with that TDC offset:
-    (config, info, continuous pressure or None, excluded-revolution details); ``progress``: with
-    a progress bar (``again``: labelled as the second pass, in the frame of ``frame_offset_deg``);
-    ``adc_clock_ppm`` and ``engine``'s channel scalings: the analogue blocks'
-    :func:`~crankpress.process.adc.adc_correction`."""
+    (config, info, continuous pressure or None, excluded-revolution details, the
+    :class:`PressureSample` of the run); ``progress``: with a progress bar (``again``: labelled as the
+    second pass, in the frame of ``frame_offset_deg``); ``adc_clock_ppm`` and ``engine``'s channel
+    scalings: the analogue blocks' :func:`~crankpress.process.adc.adc_correction`."""
     from ..progress import bar, track_data
     from ..recording import blocks as B
     from ..recording.info import RecordingInfo
@@ -1066,16 +1066,18 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
                                           tdc_offset_deg=frame_offset_deg, cylinder_tdc_offset_deg=None)
     pressure: list = []
     skipped: list[str] = []
+    sample = PressureSample(len(config.cycles_config().indicated) if config.with_pressure else 1)
     t0_ns, t1_ns = rec.time_range_ns()
     label = f"analysing {Path(path).name}" + (f" again, TDC near {frame_offset_deg:+.0f} deg" if again else "")
     with bar((t1_ns - t0_ns) / 1e9, label, quiet=not progress) as shown:
         raw = coalesce(read_blocks(rec, topics, adc=adc), COALESCE_S)
         for d in run(track_data(raw, shown, every_s=0.5), config):
+            sample(d)
             if isinstance(d, B.CylinderPressure):
                 pressure.append(d)
             elif isinstance(d, B.Marker) and d.kind == "excluded_revolution":
                 skipped.append(d.detail)
-    return config, info, _continuous_pressure(pressure), skipped
+    return config, info, _continuous_pressure(pressure), skipped, sample
 
 
 def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
@@ -1090,28 +1092,32 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     the recording is then processed again in the frame of the TDC the peaks give (a few degrees off:
     the estimate does not depend on the frame within +-10 deg), and fitted there.
 
+    The estimate is the median over the whole record; an ADC clock that drifts against the crank moves the
+    TDC from cycle to cycle, so the warnings carry :func:`clock_drift_warning`'s (as ``process`` makes it).
+
     Raises
     ------
     TdcError
         No cylinder pressure came out of processing.
     """
     def processed(frame_offset_deg: float) -> tuple:
-        config, info, cont, skipped = _index_frame_pressure(path, calibration=calibration, engine=engine,
-                                                            step_deg=step_deg, progress=progress,
-                                                            frame_offset_deg=frame_offset_deg,
-                                                            adc_clock_ppm=adc_clock_ppm, again=frame_offset_deg != 0.0)
+        config, info, cont, skipped, sample = _index_frame_pressure(path, calibration=calibration, engine=engine,
+                                                                    step_deg=step_deg, progress=progress,
+                                                                    frame_offset_deg=frame_offset_deg,
+                                                                    adc_clock_ppm=adc_clock_ppm,
+                                                                    again=frame_offset_deg != 0.0)
         if cont is None:
             raise TdcError(f"{path}: processing gave no cylinder pressure (no pressure channel, too short, or every "
                            f"revolution excluded{': ' + skipped[0] if skipped else ''})")
         first, step, p_bar = cont
-        return config, info, cont, skipped, _rough_tdc_shift_deg(config.geometry, first, step, p_bar,
-                                                                 config.cylinders)
+        return config, info, cont, skipped, sample, _rough_tdc_shift_deg(config.geometry, first, step, p_bar,
+                                                                         config.cylinders)
 
     frame = 0.0
-    config, info, cont, skipped, shift = processed(frame)
+    config, info, cont, skipped, sample, shift = processed(frame)
     if shift is not None and abs(shift) > REPEG_SHIFT_DEG:
         frame = _wrap_180(frame - shift)  # the TDC lies ``shift`` after where the frame puts it
-        config, info, cont, skipped, shift = processed(frame)
+        config, info, cont, skipped, sample, shift = processed(frame)
     first, step, p_bar = cont
     fitted = p_bar
     if shift is not None and abs(shift) > REPEG_SHIFT_DEG:  # (not expected in the frame the peaks gave)
@@ -1129,6 +1135,20 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
                             f"{res.n_classified} cylinder-cycles are motored by their pressure; the pressure decides")
     if skipped:
         res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
+    if res.channel_order is None and not res.is_motored and config.kind != "angle":
+        indicated = config.cycles_config().indicated
+        sensors = info.metadata.get("sensors")
+        adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
+        rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
+        drift = clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
+                                    float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
+                                    "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters "
+                                    "and the ADC on one clock",
+                                    tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
+                                    applied_ppm=adc_clock_ppm)
+        if drift is not None:  # (the offset is the median over the drift: right in the record's middle only)
+            res.warnings.append(f"{drift}; the TDC offset estimated here is the median over the drift, "
+                                "measure it again with that --adc-clock-ppm")
     return res
 
 

@@ -93,3 +93,30 @@ def test_the_adc_clock_option_of_process_and_tdc(tmp_path, capsys):
         assert main([*command, "--adc-clock-ppm", "20000", "-q"]) != 0
         assert "at most 10000 ppm" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("ppm", [0.0, 60.0], ids=["exact", "60ppm-fast"])
+def test_tdc_fired_says_the_clock_drifts(tmp_path, capsys, ppm):
+    """``tdc --fired`` takes the median offset over the whole record: with a drifting ADC clock that is the
+    middle cycles' TDC, and the first and last lie degrees from it. It said nothing and wrote the median
+    (a four-cylinder's ADC 100 ppm fast, 60 cycles at 1000 rpm: 2.2 deg off); it now warns as ``process``
+    does, naming the ppm, and measured again with that ``--adc-clock-ppm`` the offset is the truth's."""
+    from crankpress.cli import main
+
+    raw = tmp_path / "raw.mcap"
+    cfg = SimConfig().replace(encoder={"index_angle_deg": 7.5}, adc={"clock_error_ppm": ppm})
+    record(SimTestBed(cfg, speed_rpm=1500.0, load_nm=15.0, cycles=90, seed=6), raw, progress=False)
+    assert main(["tdc", str(raw), "--fired", "-q"]) == 0
+    out = " ".join(capsys.readouterr().out.split())  # as read, the lines wrapped to 100 characters
+    est = float(re.search(r"median ([-+0-9.]+) deg, spread", out).group(1))
+    found = re.search(r"drifts against the crank.* ran (\d+) ppm (fast|slow)", out)
+    if ppm == 0.0:
+        assert found is None and abs(est - 7.5) < 0.5, out
+        return
+    assert found is not None and found.group(2) == "fast", out
+    assert float(found.group(1)) == pytest.approx(ppm, rel=0.15)
+    assert "median over the drift" in out and abs(est - 7.5) > 1.0  # the median really is off
+    assert main(["tdc", str(raw), "--fired", "-q", "--adc-clock-ppm", found.group(1)]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "drifts against the crank" not in out
+    assert abs(float(re.search(r"median ([-+0-9.]+) deg, spread", out).group(1)) - 7.5) < 0.5
