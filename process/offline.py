@@ -418,10 +418,12 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
     (:func:`~crankpress.process.tdc.unknown_offset_warning`)."""
     from .pegging import intake_bdc_warning
     from .tdc import (
+        CLOCK_DRIFT_FIX,
         angle_zero_warning,
         channel_order_warning,
         clock_drift_warning,
         fired_check,
+        recorded_adc_rate_hz,
         stated_offset_warning,
         unknown_offset_warning,
     )
@@ -447,13 +449,8 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
         if stated_offset and config.tdc_offset_deg is not None and order is None:
             found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
                                                f"crankpress tdc {shell_word(src)} --fired", fired=first))
-        sensors = info.metadata.get("sensors")
-        adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
-        rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
         found.append(clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
-                                         float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
-                                         "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the "
-                                         "counters and the ADC on one clock", first=first,
+                                         recorded_adc_rate_hz(info.metadata), CLOCK_DRIFT_FIX, first=first,
                                          tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
                                          applied_ppm=adc_clock_ppm))
     return [w for w in found if w is not None]
@@ -702,7 +699,7 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
         say("no tdc_offset_deg stated: estimating it from the pressure (one more pass over the file)")
     try:
         res = find_fired_tdc_offset(src, calibration=cal, engine=override, progress=progress,
-                                    adc_clock_ppm=plan.adc_clock_ppm)
+                                    adc_clock_ppm=plan.adc_clock_ppm, clock_check=False)  # (checked at the end)
         why = res.usable()
         if res.is_motored:
             mres = find_tdc_offset(src, calibration=cal, engine=override,

@@ -1082,7 +1082,8 @@ def _index_frame_pressure(path: str | Path, *, calibration: EncoderCalibration |
 
 def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration | ToothCalibration | None = None,
                           engine: EngineDescription | None = None, step_deg: float = 0.2,
-                          progress: bool = False, adc_clock_ppm: float = 0.0) -> FiredTdcResult:
+                          progress: bool = False, adc_clock_ppm: float = 0.0,
+                          clock_check: bool = True) -> FiredTdcResult:
     """Process a fired recording in the index (or wheel) frame and estimate its TDC offset
     from the compression before combustion (:func:`fired_tdc_from_pressure`); ``adc_clock_ppm``:
     the ADC's clock against the counters' (:class:`~crankpress.process.adc.AdcCorrection`).
@@ -1093,7 +1094,8 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
     the estimate does not depend on the frame within +-10 deg), and fitted there.
 
     The estimate is the median over the whole record; an ADC clock that drifts against the crank moves the
-    TDC from cycle to cycle, so the warnings carry :func:`clock_drift_warning`'s (as ``process`` makes it).
+    TDC from cycle to cycle, so with ``clock_check`` the warnings carry :func:`clock_drift_warning`'s (``process``
+    makes that check at the end of its own run, and leaves it out here).
 
     Raises
     ------
@@ -1135,15 +1137,10 @@ def find_fired_tdc_offset(path: str | Path, *, calibration: EncoderCalibration |
                             f"{res.n_classified} cylinder-cycles are motored by their pressure; the pressure decides")
     if skipped:
         res.warnings.append(f"{plural(len(skipped), 'revolution')} excluded by processing, e.g. {skipped[0]}")
-    if res.channel_order is None and not res.is_motored and config.kind != "angle":
+    if clock_check and res.channel_order is None and not res.is_motored and config.kind != "angle":
         indicated = config.cycles_config().indicated
-        sensors = info.metadata.get("sensors")
-        adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
-        rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
         drift = clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
-                                    float(rate) if isinstance(rate, (int, float)) and rate > 0 else None,
-                                    "the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters "
-                                    "and the ADC on one clock",
+                                    recorded_adc_rate_hz(info.metadata), CLOCK_DRIFT_FIX,
                                     tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
                                     applied_ppm=adc_clock_ppm)
         if drift is not None:  # (the offset is the median over the drift: right in the record's middle only)
@@ -1402,6 +1399,19 @@ def _peak_after_tdc_deg(geom: EngineGeometry, blocks: Sequence[CylinderPressure]
 def _median_se_deg(res: FiredTdcResult) -> float:
     """Standard error of the median offset of ``res``, deg (1.25 sigma / sqrt(n): a median's)."""
     return 1.25 * res.std_deg / math.sqrt(max(res.n, 1))
+
+
+#: What :func:`clock_drift_warning` advises to set when the ADC's clock drifts against the counters'.
+CLOCK_DRIFT_FIX = ("the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters and the ADC "
+                   "on one clock")
+
+
+def recorded_adc_rate_hz(metadata: dict) -> float | None:
+    """The ADC's sample rate a recording's ``sensors.adc`` states, Hz (None when it states none)."""
+    sensors = metadata.get("sensors")
+    adc_meta = sensors.get("adc") if isinstance(sensors, dict) else None
+    rate = adc_meta.get("sample_rate_hz") if isinstance(adc_meta, dict) else None
+    return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
 
 
 def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPressure],
