@@ -413,8 +413,12 @@ class InverseModel:
         cols = self._angle_columns(idx % n_w, n_w)
         x = np.clip((v - centre[win]) / half[win], -self.clip, self.clip)
         for j in range(v.shape[1]):
-            cols += chebyshev_columns(x[:, j], order)
+            cols += chebyshev_columns(x[:, j], self._variable_order(j, order))
         return cols
+
+    def _variable_order(self, j: int, order: int) -> int:
+        """The Chebyshev order of kinematic variable ``j`` in a fit of order ``order`` (every one: ``order``)."""
+        return order
 
     @staticmethod
     def _combine(cols: list[np.ndarray], coef_rows: np.ndarray) -> np.ndarray:
@@ -657,7 +661,7 @@ class InverseModel:
                   samples_per_cycle=int(data["samples_per_cycle"]), **arrays, **cls._extra_fields(data))
         n_w = est._n_window(est.window_deg)
         n_win = -(-est.samples_per_cycle // n_w)
-        n_feat = 1 + min(est.angle_order, n_w - 1) + nv * est.order
+        n_feat = 1 + min(est.angle_order, n_w - 1) + sum(est._variable_order(j, est.order) for j in range(nv))
         if {a.shape[0] for a in arrays.values()} != {n_win} or arrays["coef"].shape[1] != n_feat:
             raise ValueError(f"coef {arrays['coef'].shape}, centre {arrays['centre'].shape}: expected {n_win} windows "
                              f"of {n_feat} coefficients for {est.samples_per_cycle} samples per cycle")
@@ -692,6 +696,11 @@ class LaggedInverse(InverseModel):
     speed_power : int
         The speed column is ``omega ** speed_power`` (2; a model file without the key: 1, as
         written before).
+    speed_order : int
+        The Chebyshev order of the speed column, at most the fit's: 1 keeps it linear while the
+        acceleration columns take the orders of ``orders`` (a nonlinear driveline: ``train``'s
+        :func:`~crankpress.model.workflow.prior_form`); 0: the fit's order, as every column (a model
+        file without the key).
     Others as :class:`InverseModel`.
     """
 
@@ -705,6 +714,12 @@ class LaggedInverse(InverseModel):
     driveline_inertia_ratio: float = 0.0
     coupling: tuple = ()  # a nonlinear coupling (model/coupling.py FIELDS order); () = none
     speed_power: int = 2
+    speed_order: int = 0
+
+    def _variable_order(self, j: int, order: int) -> int:
+        if j == 0 and self.omega_index is not None and self.speed_order > 0:  # (the speed column is the first)
+            return min(self.speed_order, order)
+        return order
 
     @staticmethod
     def _samples(lags_deg: tuple, step_deg: float) -> tuple[int, ...]:
@@ -784,7 +799,7 @@ class LaggedInverse(InverseModel):
     def to_dict(self) -> dict[str, Any]:
         """As :meth:`InverseModel.to_dict`, with ``lags_deg``, ``speed_power`` and the driveline mode (0 Hz: none)."""
         return {**super().to_dict(), "lags_deg": [float(lag) for lag in self.lags_deg],
-                "speed_power": int(self.speed_power),
+                "speed_power": int(self.speed_power), "speed_order": int(self.speed_order),
                 "driveline_hz": float(self.driveline_hz), "driveline_zeta": float(self.driveline_zeta),
                 "driveline_inertia_ratio": float(self.driveline_inertia_ratio),
                 **({"coupling": [float(v) for v in self.coupling]} if self.coupling else {})}
@@ -797,6 +812,8 @@ class LaggedInverse(InverseModel):
                              f"{self.step_deg} be > 0")
         if self.speed_power not in (1, 2):
             raise ValueError(f"LaggedInverse: speed_power {self.speed_power!r} must be 1 (omega) or 2 (omega^2)")
+        if not (isinstance(self.speed_order, int) and self.speed_order >= 0):
+            raise ValueError(f"LaggedInverse: speed_order {self.speed_order!r} must be an integer >= 0 (0: the fit's)")
         hz, zeta, ratio = float(self.driveline_hz), float(self.driveline_zeta), float(self.driveline_inertia_ratio)
         if hz != 0.0 and not (hz > 0.0 and 0.0 <= zeta < 1.0 and ratio >= 0.0):
             raise ValueError(f"LaggedInverse: driveline_hz {hz}, driveline_zeta {zeta}, driveline_inertia_ratio "
@@ -819,9 +836,9 @@ class LaggedInverse(InverseModel):
 
     @classmethod
     def _extra_fields(cls, data: dict) -> dict:
-        """``lags_deg``, ``speed_power`` and the driveline options (files without them: a speed column in
-        ``omega`` and no driveline, as written before)."""
+        """``lags_deg``, ``speed_power``, ``speed_order`` and the driveline options (files without them: a
+        speed column in ``omega`` at the fit's order and no driveline, as written before)."""
         return {"lags_deg": tuple(float(lag) for lag in data["lags_deg"]),
-                "speed_power": int(data.get("speed_power", 1)),
+                "speed_power": int(data.get("speed_power", 1)), "speed_order": int(data.get("speed_order", 0)),
                 **{k: float(data.get(k, 0.0)) for k in ("driveline_hz", "driveline_zeta", "driveline_inertia_ratio")},
                 "coupling": tuple(float(v) for v in data.get("coupling", ()))}

@@ -452,6 +452,8 @@ def _check_inverse_model(doc: Mapping[str, Any], where: str) -> None:
         _numbers(where, "lags_deg", doc["lags_deg"], 0.0, 360.0, "finite and > 0", lo_open=True)
     if "speed_power" in doc:
         _integer(where, "speed_power", doc["speed_power"], 1, 2)
+    if "speed_order" in doc:
+        _integer(where, "speed_order", doc["speed_order"], 0, 20)
     for key, hi, rule in (("driveline_hz", 500.0, "0 (none) or a mode in Hz"),
                           ("driveline_zeta", 0.999, "a damping ratio in [0, 1)"),
                           ("driveline_inertia_ratio", 1.0e3, "an inertia ratio >= 0")):

@@ -138,13 +138,15 @@ def _outside(point: tuple[float, float | None], points: Sequence[tuple[float, fl
 
 
 def fit_prior(sets: Sequence[CycleSet], parts: Sequence[Any], which: Sequence[int], inputs: Sequence[str],
-              prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None) -> Any:
+              prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None,
+              form: dict[str, Any] | None = None) -> Any:
     """The prior ``prior`` fitted on the training cycles (``parts[i].train``) of the recordings
     ``which``, its ridge level chosen on their validation cycles; ``driveline``: the identified
-    driveline the model's prior decouples (:func:`crankpress.model.workflow.make_prior`)."""
+    driveline the model's prior decouples, ``form`` its other options
+    (:func:`crankpress.model.workflow.make_prior`)."""
     from .workflow import input_arrays, make_prior
 
-    est = make_prior(prior, inputs, float(sets[0].step_deg), driveline)
+    est = make_prior(prior, inputs, float(sets[0].step_deg), driveline, form)
 
     def cat(attr: str, u: bool) -> np.ndarray:
         return np.concatenate([(input_arrays(sets[i], inputs) if u else sets[i].merged_bar)[getattr(parts[i], attr)]
@@ -176,8 +178,8 @@ def _finite(v: float) -> float | None:
 
 
 def leave_one_point_out(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[str], names: Sequence[str],
-                        prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None
-                        ) -> list[dict[str, Any]]:
+                        prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None,
+                        form: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Per trained point (three or more): the prior fitted on the others (decoupling ``driveline``,
     identified on all of them: not refitted, so slightly optimistic), scored on its
     validation cycles (``lopo``), the prior fitted on all, scored on the same cycles (``all``),
@@ -188,11 +190,11 @@ def leave_one_point_out(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: 
         raise ValueError(f"leave one point out needs {MIN_LOPO_POINTS} or more trained points, got {len(trained)}")
     pts = [point_of(sets[i], parts[i].train) for i in trained]
     a, b = scales(pts)
-    full = fit_prior(sets, parts, trained, inputs, prior, driveline)
+    full = fit_prior(sets, parts, trained, inputs, prior, driveline, form)
     rows = []
     for n, i in enumerate(trained):
         others = [p for m, p in enumerate(pts) if m != n]
-        est = fit_prior(sets, parts, [j for j in trained if j != i], inputs, prior, driveline)
+        est = fit_prior(sets, parts, [j for j in trained if j != i], inputs, prior, driveline, form)
         rows.append({"recording": names[i], "speed_rpm": pts[n][0], "load_nm": pts[n][1],
                      "cycles": int(len(parts[i].val)), "lopo": score(est, inputs, sets[i], parts[i].val),
                      "all": score(full, inputs, sets[i], parts[i].val), "distance": distance(pts[n], others, a, b),
@@ -402,7 +404,8 @@ def too_few_note(n: int) -> str:
 
 
 def map_check(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[str], names: Sequence[str],
-              prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None) -> dict[str, Any]:
+              prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None,
+              form: dict[str, Any] | None = None) -> dict[str, Any]:
     """The provenance entries of a model trained on the ``parts[i].train`` cycles of ``sets``:
     :data:`MAP_CHECK_KEY` (``lopo`` rows or None, ``note``, ``suggestions``, ``per_distance``) and,
     with :data:`MIN_LOPO_POINTS` or more trained points, :data:`MAP_UNCERTAINTY_KEY`.
@@ -422,7 +425,7 @@ def map_check(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[s
     if doc["note"] is None and len(trained) < MIN_LOPO_POINTS:
         doc["note"] = too_few_note(len(trained))
     elif doc["note"] is None:
-        rows = leave_one_point_out(sets, parts, inputs, names, prior, driveline)
+        rows = leave_one_point_out(sets, parts, inputs, names, prior, driveline, form)
         doc["lopo"] = rows
     doc["suggestions"] = suggestions(sets, parts, names)
     if doc["lopo"]:

@@ -280,11 +280,12 @@ def driveline_options(fit: DrivelineFit | CouplingFit | None) -> dict[str, Any]:
 
 
 def make_prior(prior: EstimatorKind | None, inputs: Sequence[str], step_deg: float,
-               driveline: DrivelineFit | CouplingFit | None = None) -> Estimator | None:
+               driveline: DrivelineFit | CouplingFit | None = None,
+               form: dict[str, Any] | None = None) -> Estimator | None:
     """The untrained prior ``prior`` (a key of :data:`PRIORS`) on ``inputs``; None for None.
 
     ``driveline``: the lagged inverse regresses on the acceleration decoupled from it
-    (:func:`driveline_options`)."""
+    (:func:`driveline_options`); ``form``: more :class:`LaggedInverse` options (:func:`prior_form`)."""
     if prior not in PRIORS:
         raise ValueError(f"unknown prior {prior!r}; choose from {', '.join(map(prior_cli, PRIORS))}")
     if prior is None:
@@ -294,7 +295,7 @@ def make_prior(prior: EstimatorKind | None, inputs: Sequence[str], step_deg: flo
         raise ValueError(f"the {prior.cli} prior needs omega or alpha among the inputs, got {', '.join(inputs)}")
     cls = prior.estimator_class
     assert issubclass(cls, InverseModel)  # every prior of PRIORS is an inverse model on speed and acceleration
-    extra = driveline_options(driveline) if issubclass(cls, LaggedInverse) else {}
+    extra = {**driveline_options(driveline), **(form or {})} if issubclass(cls, LaggedInverse) else {}
     return cls(**cols, step_deg=step_deg, **extra)
 
 
@@ -358,6 +359,90 @@ def identified_driveline(sets: Sequence[CycleSet], parts: Sequence[Split], cs: C
     return (fit if used else None), record
 
 
+#: Provenance key of :func:`prior_form`'s verdict.
+PRIOR_FORM_KEY = "prior_form"
+#: The nonlinear form of the lagged inverse: its acceleration columns at Chebyshev orders 1-3 (the order
+#: chosen on the validation cycles), the speed column linear, so that each coefficient is still interpolated
+#: between two trained speeds.
+NONLINEAR_FORM: dict[str, Any] = {"orders": (1, 2, 3), "speed_order": 1}
+#: :func:`prior_form` takes the nonlinear form when it divides the first-order fit's validation error (mean
+#: |Pmax error|, %) by at least this. Set after looking at the study's engines and three more (the first-order
+#: over the nonlinear fit's error: 0.90-1.71 on five linear drivelines and two dual-mass flywheels, on one of
+#: which the nonlinear form made the unseen points 4 times worse; 4.96 on engine d, whose dual-mass
+#: flywheel's twist crosses its free play and stop).
+NONLINEAR_GAIN_MIN = 2.0
+
+
+def prior_form(sets: Sequence[CycleSet], parts: Sequence[Split], inputs: Sequence[str],
+               driveline: DrivelineFit | CouplingFit | None) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """The lagged-inverse prior's form across several operating points: :data:`NONLINEAR_FORM` (returned
+    as its options) where it cuts the first-order fit's validation error by :data:`NONLINEAR_GAIN_MIN` or
+    more and each trained point left out is predicted by the others no worse than by the first order
+    (three or more points), else None (first order), and the record of what decided (plain data, for the
+    provenance).
+
+    Each form is fitted on the training cycles of every point (:func:`~crankpress.model.map_check.fit_prior`,
+    decoupling ``driveline``) and scored on their validation cycles, the mean of |Pmax error| of all of
+    them; leave one point out (:func:`~crankpress.model.map_check.leave_one_point_out`) the same, pooled over
+    the left-out points. Why a factor and the check between points, not the better fit: a nonlinear map of
+    the accelerations is fitted on the trained points only, and between two trained speeds it can swing
+    where a line does not (on the study's linear engines it made the unseen points 4-10 times worse while a
+    little better at the trained ones); only where the first order misses the trained points' own cycles by
+    far (a coupling whose twist crosses its free play: the crank's acceleration is then not linear in the
+    gas torque) does it pay."""
+    from .map_check import MIN_LOPO_POINTS, fit_prior, leave_one_point_out, score
+
+    trained = [i for i, p in enumerate(parts) if len(p.train) and len(p.val)]
+    forms = {"first_order": None, "nonlinear": NONLINEAR_FORM}
+    record: dict[str, Any] = {"gain_min": NONLINEAR_GAIN_MIN, "used": False,
+                              "form": {k: list(v) if isinstance(v, tuple) else v for k, v in NONLINEAR_FORM.items()}}
+    if len(trained) < MIN_LOPO_POINTS:  # between the points it could not be checked
+        record["reason"] = f"{len(trained)} trained points; the nonlinear form needs {MIN_LOPO_POINTS} or more"
+        return None, record
+
+    def pooled(values: list[tuple[float | None, int]]) -> float | None:
+        ok = [(v, n) for v, n in values if v is not None]
+        return sum(v * n for v, n in ok) / sum(n for _, n in ok) if ok else None
+
+    errors: dict[str, float | None] = {}
+    for name, form in forms.items():
+        est = fit_prior(sets, parts, trained, inputs, EstimatorKind.LAGGED_INVERSE, driveline, form)
+        errors[name] = pooled([(score(est, inputs, sets[i], parts[i].val)["pmax_pct"]["mean_abs"], len(parts[i].val))
+                               for i in trained])
+    record["validation_pmax_pct"] = errors
+    first, nonlinear = errors["first_order"], errors["nonlinear"]
+    if first is None or nonlinear is None or nonlinear * NONLINEAR_GAIN_MIN > first:
+        return None, record
+    names = [str(i) for i in range(len(sets))]
+    lopo = {name: pooled([(r["lopo"]["pmax_pct"]["mean_abs"], r["cycles"])
+                          for r in leave_one_point_out(sets, parts, inputs, names, EstimatorKind.LAGGED_INVERSE,
+                                                       driveline, form)])
+            for name, form in forms.items()}
+    record["left_out_pmax_pct"] = lopo
+    record["used"] = lopo["nonlinear"] is not None and lopo["first_order"] is not None and \
+        lopo["nonlinear"] <= lopo["first_order"]
+    return (dict(NONLINEAR_FORM) if record["used"] else None), record
+
+
+def prior_form_text(record: dict[str, Any] | None) -> str | None:
+    """One line on :func:`prior_form`'s record (None without one)."""
+    if not record:
+        return None
+    e = record.get("validation_pmax_pct")
+    if not e or e["first_order"] is None or e["nonlinear"] is None:
+        return None
+    lopo = record.get("left_out_pmax_pct")
+    if record["used"]:
+        verdict = "the prior takes it"
+    elif lopo is None:
+        verdict = f"the prior stays first order (it takes the nonlinear form from a factor {record['gain_min']:g})"
+    else:
+        verdict = (f"the prior stays first order: each point left out, the others predict it {lopo['nonlinear']:.2f} % "
+                   f"off in that form against {lopo['first_order']:.2f} % in the first")
+    return (f"prior: first order {e['first_order']:.2f} %, nonlinear in the accelerations {e['nonlinear']:.2f} % "
+            f"(mean |Pmax error| on the validation cycles); {verdict}")
+
+
 def driveline_text(record: dict[str, Any] | None) -> str | None:
     """One line on :func:`identified_driveline`'s record (None without one)."""
     if not record:
@@ -388,7 +473,8 @@ def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdCon
                        step_deg: float, baselines: bool = True, scaling: Scaling | None = None,
                        geometry: EngineGeometry | None = None, prior: EstimatorKind | None = None,
                        alone: bool = False,
-                       driveline: DrivelineFit | CouplingFit | None = None) -> dict[EstimatorKey, Estimator]:
+                       driveline: DrivelineFit | CouplingFit | None = None,
+                       form: dict[str, Any] | None = None) -> dict[EstimatorKey, Estimator]:
     """RAGD and the baselines that apply to ``inputs``, untrained, in table order.
 
     RAGD on the prior ``prior`` (:data:`PRIORS`); with ``alone`` (and a prior) also RAGD
@@ -398,11 +484,12 @@ def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdCon
     nothing); then the inverse model (Dunne & Bennett style) and the lagged inverse (alone,
     so that tables show what the network adds to it) on the speed and acceleration among
     the inputs, unless ``baselines`` is false. ``driveline``: the lagged inverse's (the prior's and
-    the row's) identified driveline (:func:`driveline_options`).
+    the row's) identified driveline (:func:`driveline_options`); ``form``: the lagged inverse's other options
+    (the prior's and the row's, :func:`prior_form`).
     """
     K = EstimatorKind
     est: dict[EstimatorKey, Estimator] = {
-        K.RAGD: RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg, driveline))}
+        K.RAGD: RagdEstimator(narx, ragd, scaling, prior=make_prior(prior, inputs, step_deg, driveline, form))}
     if alone and prior is not None:
         est[K.RAGD_ALONE] = RagdEstimator(narx, ragd, scaling)
     if baselines:
@@ -415,7 +502,7 @@ def default_estimators(inputs: Sequence[str], *, narx: NarxConfig, ragd: RagdCon
     if baselines:
         est[K.INVERSE_MODEL] = InverseModel(**_kinematic_columns(inputs), step_deg=step_deg)
         est[K.LAGGED_INVERSE] = LaggedInverse(**_kinematic_columns(inputs), step_deg=step_deg,
-                                              **driveline_options(driveline))
+                                              **driveline_options(driveline), **(form or {}))
     return est
 
 
@@ -424,7 +511,7 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
                  progress: LabelledProgress | None = None, provenance: dict[str, Any] | None = None,
                  scaling: Scaling | None = None, estimators: dict[EstimatorKey, Estimator] | None = None,
                  prior: EstimatorKind | None = None, alone: bool = False,
-                 driveline: DrivelineFit | CouplingFit | None = None) -> Bundle:
+                 driveline: DrivelineFit | CouplingFit | None = None, form: dict[str, Any] | None = None) -> Bundle:
     """Train RAGD (and the baselines) on the cycles of ``split`` of a CycleSet.
 
     ``scaling``: the networks' input/target scaling (default: zero mean, unit std of each
@@ -432,7 +519,7 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
     ``estimators``: EstimatorKind (or a name) -> untrained estimator, to train instead of
     :func:`default_estimators` (which ``narx``, ``ragd``, ``baselines`` and ``scaling``
     configure, with RAGD on ``prior``, a key of :data:`PRIORS`, RAGD alone beside it with ``alone``,
-    and the prior's ``driveline``).
+    and the prior's ``driveline`` and ``form``).
     ``progress(label, epoch, train_rmse_bar, val_rmse_bar)``, ``label`` the method's label.
     """
     split = split or Split.choose(len(cs))
@@ -448,7 +535,7 @@ def train_bundle(cs: CycleSet, inputs: Sequence[str] = ("alpha", "omega"), split
             inputs, narx=narx or NarxConfig(n_inputs=len(inputs), input_names=names),
             ragd=replace(ragd or RagdConfig(), **grid), theta0_deg=theta0, step_deg=cs.step_deg,
             baselines=baselines, scaling=scaling, geometry=cs.engine.corrected_geometry(), prior=prior, alone=alone,
-            driveline=driveline)
+            driveline=driveline, form=form)
     from .multi import consecutive_runs
 
     utr, dtr, uval, dval = u[split.train], d[split.train], u[split.val], d[split.val]
@@ -731,12 +818,15 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
         method_key(planned, s.default, option="--default", what="this training")
     if announce is not None:
         announce(out)
-    driveline = None
+    driveline, form = None, None
     if prior is EstimatorKind.LAGGED_INVERSE and s.driveline != "none":
         driveline, prov[DRIVELINE_KEY] = identified_driveline(sets, parts, cs, split, s.inputs,
                                                               nonlinear=s.driveline == "nonlinear")
+    if prior is EstimatorKind.LAGGED_INVERSE and len(sets) > 1:
+        form, prov[PRIOR_FORM_KEY] = prior_form(sets, parts, s.inputs, driveline)
     bundle = train_bundle(cs, s.inputs, split, narx=narx, ragd=ragd, baselines=s.baselines, progress=progress,
-                          provenance=prov, scaling=scaling, prior=prior, alone=s.alone, driveline=driveline)
+                          provenance=prov, scaling=scaling, prior=prior, alone=s.alone, driveline=driveline,
+                          form=form)
     if len(sets) > 1:  # the per-recording cycle lists are in "recordings"
         for k in ("train_cycles", "val_cycles", "test_cycles"):
             bundle.provenance.pop(k)
@@ -744,7 +834,7 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     forced = None if s.default == AUTO_DEFAULT else method_key(bundle.estimators, s.default)
     bundle.provenance[DEFAULT_KEY] = choose_default(bundle, several_points=len(sets) > 1,
                                                     holdout=s.holdout is not None, forced=forced)
-    bundle.provenance.update(map_check(sets, parts, s.inputs, names, driveline=driveline))  # leave one point out
+    bundle.provenance.update(map_check(sets, parts, s.inputs, names, driveline=driveline, form=form))  # leave one out
     from .uncertainty import UNCERTAINTY_KEY, calibrate_points
 
     bundle.provenance[UNCERTAINTY_KEY] = calibrate_points(bundle, sets, [p.val for p in parts])

@@ -319,11 +319,13 @@ def run_train(args: argparse.Namespace) -> int:
     show_training(args, bundle, sets[0], t.parts[0].test, path.stem)
     print(f"\nwrote {path} (best epoch {bundle.best_epoch} of {args.epochs}); "
           f"{validity_text(bundle.provenance[VALIDITY_KEY])}")
-    from ..model.workflow import DRIVELINE_KEY, driveline_text
+    from ..model.workflow import DRIVELINE_KEY, PRIOR_FORM_KEY, driveline_text, prior_form_text
     from ..wording import fit
 
-    if (line := driveline_text(bundle.provenance.get(DRIVELINE_KEY))) is not None:
-        print(fit(line))
+    for line in (driveline_text(bundle.provenance.get(DRIVELINE_KEY)),
+                 prior_form_text(bundle.provenance.get(PRIOR_FORM_KEY))):
+        if line is not None:
+            print(fit(line))
     per_point, pooled = evaluate_points(bundle, sets, [p.test for p in t.parts])
     print_point_tables(files, sets, [len(p.test) for p in t.parts], "unseen", per_point, pooled, "text",
                        validation=validation_of(bundle))
