@@ -573,10 +573,12 @@ def _soc_deg(geom: EngineGeometry, x_deg: np.ndarray, p_bar: np.ndarray, d_deg: 
     i_min = int(np.argmin(q[:int(np.argmax(q)) + 1]))
     rise = q.max() - q[i_min]
     comp = -np.sum((pm * np.diff(v))[x[1:] <= d_deg])  # compression work over the same span, J
-    if not rise > FIRED_HEAT_FRACTION * comp:
+    if not (comp > 0.0 and rise > FIRED_HEAT_FRACTION * comp):  # (none: a dead channel, pegged to 0)
         return math.nan
     i_max = int(np.argmax(q))
     below = np.flatnonzero(q[i_min:i_max + 1] < q[i_min] + SOC_FRACTION * rise)
+    if not below.size:  # a rise lost in the rounding of q
+        return math.nan
     return float(x[i_min + below[-1]])  # the last angle below the threshold before the peak of the release
 
 
