@@ -21,19 +21,33 @@ if TYPE_CHECKING:
     from .cycle_store import CylinderCycle
     from .metrics import MetricsConfig
 
-__all__ = ["cycle_flags", "flag_counts", "cov_problem", "saturation_warnings", "COV_ABSURD_PERCENT"]
+__all__ = ["cycle_flags", "compression_rise_bar", "flag_counts", "cov_problem", "saturation_warnings",
+           "no_compression_warnings", "COV_ABSURD_PERCENT"]
 
 #: A coefficient of variation above this, %, is not a test point's spread but a mix of
 #: unlike cycles (or a mean near zero): printed as a warning, not as a result.
 COV_ABSURD_PERCENT = 100.0
+
+#: "No compression seen" (``PMAX_AT_PEGGING``): a cycle whose pressure, averaged over
+#: +-RISE_HALF_WIDTH_DEG, rises from intake BDC to the top of its Pmax search window by no more than
+#: MIN_COMPRESSION_RISE_BAR: a dead channel (a constant, its last bit toggling, noise about a level),
+#: pegged at whatever level. See docs/processing-pressure.md, "A dead channel".
+RISE_HALF_WIDTH_DEG = 5.0
+MIN_COMPRESSION_RISE_BAR = 0.5
+#: A cycle without compression whose raw samples lie at the ADC rail for at least this share of its
+#: window is a channel stuck at the rail, not a peak clipped by it.
+STUCK_FRACTION = 0.5
 
 
 def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: bool,
                 peg_drift_bar: float | None = None, departures_bar: np.ndarray | None = None) -> list[int]:
     """The :class:`CycleFlag` bits of every cylinder cycle (its fine trace, -360..360 deg local).
 
-    ``PMAX_AT_PEGGING``: the highest sample of the Pmax search window is at or below the
-    pressure at intake BDC (-180 deg), or not above 0 bar. ``PMAX_AT_EDGE``: that sample is
+    ``PMAX_AT_PEGGING``: no compression seen: the highest sample of the Pmax search window is at
+    or below the pressure at intake BDC (-180 deg), or not above 0 bar, or the pressure averaged over
+    +-:data:`RISE_HALF_WIDTH_DEG` rises from intake BDC to the top of the window by no more than
+    :data:`MIN_COMPRESSION_RISE_BAR` (:func:`compression_rise_bar`: a dead channel, whose highest sample
+    stands a quantum or its noise above the BDC value). ``PMAX_AT_EDGE``: that sample is
     the first or the last of the window. ``TDC_UNKNOWN``: ``tdc_known`` is False.
     ``PEGGING_DRIFT``: the cycle's knot departs from the line through its neighbours' by more
     than ``peg_drift_bar`` (:func:`~crankpress.process.pegging.knot_departure_bar`, or the cycles'
@@ -63,12 +77,49 @@ def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: 
             j[~np.isfinite(seg).any(axis=1)] = -1
             top = seg[np.arange(len(group)), j]
             p_bdc = _interp_rows(-180.0, th, group)
+            rise, _ = compression_rise_bar(th, np.array([cc.p_bar for cc in group]), w0, w1)
             with np.errstate(invalid="ignore"):
-                at_pegging = (j < 0) | ~(top > np.maximum(p_bdc, 0.0))
+                at_pegging = ((j < 0) | ~(top > np.maximum(p_bdc, 0.0))
+                              | (rise <= MIN_COMPRESSION_RISE_BAR))
             out[k:m][at_pegging] |= int(CycleFlag.PMAX_AT_PEGGING)
             out[k:m][(j == 0) | (j == w1 - w0 - 1)] |= int(CycleFlag.PMAX_AT_EDGE)
         k = m
     return out.tolist()
+
+
+def compression_rise_bar(th: np.ndarray, p: np.ndarray, w0: int, w1: int) -> tuple[np.ndarray, np.ndarray]:
+    """How far each row of ``p`` (cycles on the fine grid ``th``, local deg) rises from intake BDC to
+    the top of its Pmax search window ``th[w0:w1]``, and its pressure at intake BDC, both as means over
+    ``2 h + 1`` points, ``h = round(RISE_HALF_WIDTH_DEG / step)`` (so that a channel's noise and its
+    last bit average out): the highest mean centred on a point of the window minus the mean centred on
+    the first point at or after -180 deg. A mean that takes in a non-finite point is left out (none
+    left, or the one at intake BDC: NaN, and the rule does not flag)."""
+    n, m = p.shape
+    nan = np.full(n, np.nan)
+    if th.shape[0] < 2 or n == 0:
+        return nan, nan.copy()
+    h = max(1, int(round(RISE_HALF_WIDTH_DEG / float(th[1] - th[0]))))
+    lo, hi = max(w0, h), min(w1, m - h)
+    k = int(np.searchsorted(th, -180.0 - 1e-9, "left"))
+    if hi <= lo or not h <= k < m - h:
+        return nan, nan.copy()
+    finite = np.isfinite(p)
+    s = np.zeros((n, m + 1))
+    np.cumsum(np.where(finite, p, 0.0), axis=1, out=s[:, 1:])
+    bad = np.zeros((n, m + 1), dtype=np.int64)
+    np.cumsum(~finite, axis=1, out=bad[:, 1:])
+    width = 2 * h + 1
+
+    def means(a: int, b: int) -> np.ndarray:  # the means centred on points a..b-1
+        out = (s[:, a + h + 1:b + h + 1] - s[:, a - h:b - h]) / width
+        out[(bad[:, a + h + 1:b + h + 1] - bad[:, a - h:b - h]) > 0] = np.nan
+        return out
+
+    win = means(lo, hi)
+    ok = np.isfinite(win).any(axis=1)
+    top = np.where(ok, np.where(np.isfinite(win), win, -np.inf).max(axis=1), np.nan)
+    base = means(k, k + 1)[:, 0]
+    return top - base, base
 
 
 def _interp_rows(x: float, xp: np.ndarray, ccs: Sequence[CylinderCycle]) -> np.ndarray:
@@ -115,16 +166,24 @@ def cov_problem(values: Sequence[float]) -> str | None:
     return None
 
 
+def _stuck(flag: int, frac: float) -> bool:
+    """A cycle that saw no compression and read the ADC rail over most of its window: a channel
+    stuck at the rail (said by :func:`no_compression_warnings`, not as a clipped peak)."""
+    return bool(flag & CycleFlag.PMAX_AT_PEGGING) and frac >= STUCK_FRACTION
+
+
 def saturation_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, float, float]]) -> list[str]:
     """One warning per cylinder with ``SATURATED`` cycles: how many, the pressure they were
     clipped at (the median of their highest samples: the rail or the flat top, pegged) and
     their mean share of clipped samples. ``clipped``: (cylinder, saturation fraction, highest
-    sample bar) of every cycle, in the order of ``flags``."""
+    sample bar) of every cycle, in the order of ``flags``. A cycle stuck at the rail (no
+    compression seen, at least :data:`STUCK_FRACTION` of its samples there) is left to
+    :func:`no_compression_warnings`."""
     per: dict[int, list[tuple[float, float]]] = {}
     total: dict[int, int] = {}
     for fl, (cyl, frac, top) in zip(flags, clipped):
         total[cyl] = total.get(cyl, 0) + 1
-        if fl & CycleFlag.SATURATED:
+        if fl & CycleFlag.SATURATED and not _stuck(fl, frac):
             per.setdefault(cyl, []).append((frac, top))
     out = []
     for cyl in sorted(per):
@@ -133,4 +192,36 @@ def saturation_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, float
         out.append(f"{len(fr)} of {total[cyl]} cycles of cylinder {cyl} clipped {at} (the ADC rail or a flat top; "
                    f"{100 * fr.mean():.1f} % of their samples): excluded from the statistics; lower the amplifier's "
                    "gain or widen the ADC range")
+    return out
+
+
+def no_compression_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, float, float]],
+                            pmax_bar: Sequence[float]) -> list[str]:
+    """One warning per cylinder with ``PMAX_AT_PEGGING`` cycles (no compression seen): how many, their
+    median Pmax, whether the channel read the ADC rail, and what to check. ``clipped``: (cylinder,
+    saturation fraction, highest sample bar) of every cycle, ``pmax_bar`` its Pmax, both in the order of
+    ``flags``. On some cylinders and not on others it is the channel (a dead channel: a cable, the charge
+    amplifier, the gain; the TDC is the engine's); on every indicated cylinder the TDC offset or the
+    pegging are named first."""
+    per: dict[int, list[int]] = {}
+    total: dict[int, int] = {}
+    for k, (fl, (cyl, _, _)) in enumerate(zip(flags, clipped)):
+        total[cyl] = total.get(cyl, 0) + 1
+        if fl & CycleFlag.PMAX_AT_PEGGING:
+            per.setdefault(cyl, []).append(k)
+    every = len(per) == len(total)
+    out = []
+    for cyl in sorted(per):
+        ks = per[cyl]
+        p = np.array([pmax_bar[k] for k in ks], dtype=np.float64)
+        level = f"Pmax {np.nanmedian(p):.2f} bar" if np.isfinite(p).any() else "no Pmax"
+        stuck = sum(_stuck(flags[k], clipped[k][1]) for k in ks)
+        rail = f"; {'all' if stuck == len(ks) else stuck} of them stuck at the ADC rail" if stuck else ""
+        check = ("so on every cylinder: check the TDC offset (tdc_offset_deg, `crankpress tdc`) and the pegging first, "
+                 "then each channel's cable, charge amplifier and gain" if every and len(total) > 1 else
+                 "a dead channel? check its cable and connector, that its charge amplifier is in operate (not "
+                 "reset), its gain and the ADC input it is wired to")
+        out.append(f"{len(ks)} of {total[cyl]} cycles of cylinder {cyl} (channel p_cyl{cyl}) show no compression "
+                   f"({level}, not {MIN_COMPRESSION_RISE_BAR:g} bar above intake BDC{rail}): {check}; excluded from "
+                   "the statistics")
     return out

@@ -274,8 +274,10 @@ class MergedPressure:
 class CycleFlag(enum.IntFlag):
     """Why figures of a :class:`CycleMetrics` cannot be right (its ``flags``; 0 = none).
 
-    ``PMAX_AT_PEGGING``: Pmax at or below the pegged pressure at intake BDC (no compression
-    seen: a wrong TDC, a dead channel, a failed pegging). ``PMAX_AT_EDGE``: the angle of Pmax
+    ``PMAX_AT_PEGGING``: no compression seen: Pmax at or below the pegged pressure at intake BDC,
+    or the pressure (averaged over +-5 deg) not 0.5 bar above it at the top of the Pmax search window (a
+    dead channel: a constant, a toggling last bit, noise or the ADC rail; a wrong TDC, a failed pegging;
+    :func:`crankpress.process.flags.cycle_flags`). ``PMAX_AT_EDGE``: the angle of Pmax
     at an end of its search window (the peak lies outside it). ``TDC_UNKNOWN``: the TDC
     offset was neither stated nor estimated, so every figure (each depends on the crank
     angle: the windows, the volumes and the pegging follow from it) is in an arbitrary frame.

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from crankpress.process.cycle_store import CylinderCycle
-from crankpress.process.flags import _interp_rows, cycle_flags
+from crankpress.process.flags import MIN_COMPRESSION_RISE_BAR, RISE_HALF_WIDTH_DEG, _interp_rows, cycle_flags
 from crankpress.process.metrics import MetricsConfig, _median
 from crankpress.process.pegging import knot_departure_bar, knot_departures_bar
 from crankpress.recording.blocks import CycleFlag
@@ -25,12 +25,26 @@ def _reference_flags(ccs, config, tdc_known, peg_drift_bar=None) -> list:
             seg = p[win]
             j = int(np.nanargmax(seg)) if np.isfinite(seg).any() else -1
             p_bdc = float(np.interp(-180.0, th, p))
-            if j < 0 or not seg[j] > max(p_bdc, 0.0):
+            if j < 0 or not seg[j] > max(p_bdc, 0.0) or _reference_rise(th, p, win) <= MIN_COMPRESSION_RISE_BAR:
                 flags |= CycleFlag.PMAX_AT_PEGGING
             if j in (0, win.size - 1):
                 flags |= CycleFlag.PMAX_AT_EDGE
         out.append(int(flags))
     return out
+
+
+def _reference_rise(th: np.ndarray, p: np.ndarray, win: np.ndarray) -> float:
+    """The rise from intake BDC to the top of the window, each a plain mean over +-h points (NaN: none)."""
+    h = max(1, round(RISE_HALF_WIDTH_DEG / (th[1] - th[0])))
+
+    def mean(i):
+        part = p[i - h:i + h + 1]
+        return float(np.mean(part)) if i - h >= 0 and i + h < p.size and np.isfinite(part).all() else np.nan
+
+    tops = [mean(i) for i in win]
+    tops = [t for t in tops if np.isfinite(t)]
+    k = int(np.flatnonzero(th >= -180.0 - 1e-9)[0])
+    return max(tops) - mean(k) if tops else np.nan
 
 
 def _cycles(rng, th: np.ndarray, n: int) -> list:
