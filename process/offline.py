@@ -965,7 +965,9 @@ def flag_meanings() -> dict:
     (the warnings of :func:`format_figures` and :func:`figure_warnings`)."""
     from ..recording.blocks import CycleFlag
 
-    return {CycleFlag.PMAX_AT_PEGGING: "Pmax at or below the pegged pressure at intake BDC",
+    return {CycleFlag.PMAX_AT_PEGGING: "no compression seen (Pmax at or below, or not 0.5 bar above, the pegged "
+                                       "pressure at intake BDC: a dead channel, a wrong TDC offset, a failed "
+                                       "pegging): excluded from the statistics",
             CycleFlag.PMAX_AT_EDGE: "Pmax at an end of its search window",
             CycleFlag.TDC_UNKNOWN: "the TDC offset is not known (neither stated nor estimated): every figure is in "
                                    "an arbitrary frame; state tdc_offset_deg in the engine description "
@@ -1033,7 +1035,8 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     """The summary lines of the per-cycle figures: means and COVs over the cycles without a
     :class:`~crankpress.recording.blocks.CycleFlag`, a warning line per flag that occurs (for
     ``SATURATED`` one per cylinder, :func:`~.flags.saturation_warnings`, when ``clipped`` gives
-    every cycle's cylinder, saturation fraction and highest sample), and a warning instead of a
+    every cycle's cylinder, saturation fraction and highest sample; for ``PMAX_AT_PEGGING`` one per
+    cylinder, naming its channel, :func:`~.flags.no_compression_warnings`), and a warning instead of a
     figure whose COV cannot be a spread (:func:`~.flags.cov_problem`), and how many cycles misfired or
     burnt partly (``combustion``: every cycle's :class:`~crankpress.recording.blocks.CombustionClass`; how many
     of them are flagged, whose heat release cannot be right either: a clipped trace reads as a partial burn), and
@@ -1042,7 +1045,7 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     not a misfire: the line says that none burnt, or warns of those that did."""
     from ..recording.blocks import CombustionClass, CycleFlag
     from ..wording import fit, plural
-    from .flags import cov_problem, flag_counts, saturation_warnings
+    from .flags import cov_problem, flag_counts, no_compression_warnings, saturation_warnings
     from .metrics import figure_statistics
 
     lines: list[str] = []
@@ -1050,6 +1053,9 @@ def format_figures(pmax_bar: Sequence[float], imep_net_bar: Sequence[float], fla
     for flag, n in flag_counts(flags).items():
         if flag is CycleFlag.SATURATED and len(clipped) == len(flags):
             lines.extend("  warning: " + w for w in saturation_warnings(flags, clipped))
+            continue
+        if flag is CycleFlag.PMAX_AT_PEGGING and len(clipped) == len(flags):
+            lines.extend("  warning: " + w for w in no_compression_warnings(flags, clipped, pmax_bar))
             continue
         lines.append(f"  warning: {n} of {plural(len(flags), 'cylinder-cycle')} flagged {flag.name}: {what[flag]}")
     classes = [CombustionClass(c) for c in combustion]
