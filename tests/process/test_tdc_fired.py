@@ -230,9 +230,47 @@ def _clean(th):
     (lambda th: 0.5 + 0.1 * np.exp(-0.5 * (th / 25.0) ** 2) + np.where(np.abs(th + 180.0) < 1.0, 1.0, 0.0),
      True, CycleFlag.PMAX_AT_PEGGING),
     (lambda th: 1.0 + 30.0 * np.exp(-0.5 * ((th - 200.0) / 40.0) ** 2), True, CycleFlag.PMAX_AT_EDGE),
-], ids=["clean", "tdc unknown", "negative pmax", "below pegging", "peak outside window"])
+    # a dead channel: its last bit toggling (the highest sample 1 quantum above the one at -180 deg), noise
+    (lambda th: 0.34 + 0.0183 * (np.round(th * 10).astype(int) % 2), True, CycleFlag.PMAX_AT_PEGGING),
+    (lambda th: np.random.default_rng(1).normal(0.0, 0.4, th.size), True, CycleFlag.PMAX_AT_PEGGING),
+    # what still compresses: a throttled motored cylinder of CR 8 (0.2 bar at BDC), a rise of 0.6 bar
+    (lambda th: _motored(th, 0.2, 8.0), True, 0),
+    (lambda th: 0.2 + 0.6 * np.exp(-0.5 * (th / 30.0) ** 2), True, 0),
+], ids=["clean", "tdc unknown", "negative pmax", "below pegging", "peak outside window", "dead, last bit",
+        "dead, noise", "motored CR 8 at 0.2 bar", "a rise of 0.6 bar"])
 def test_each_flag_on_a_constructed_cycle(trace, known, expect):
     assert cycle_flags([_cycle(trace)], MetricsConfig(), known) == [int(expect)]
+
+
+def _motored(th, p_bdc, cr):
+    """A polytropic (n = 1.3) motored trace from ``p_bdc`` at BDC, compression ratio ``cr``."""
+    from crankpress.engine import EngineGeometry
+
+    g = EngineGeometry(compression_ratio=cr)
+    v = g.cylinder_volume_m3(th)
+    return p_bdc * (g.cylinder_volume_m3(np.array([180.0]))[0] / v) ** 1.3
+
+
+def test_fired_tdc_of_a_dead_trace_is_a_reason_not_an_error():
+    """A dead channel (the simulator's four-cylinder with cylinder 1 at the ADC's low rail, the TDC offset
+    not stated) pegged on its own compression: a trace of rounding errors, whose start-of-combustion search
+    raised an IndexError (`process` exited 3, an internal error). Now: no combustion, as for a constant."""
+    from crankpress.engine import EngineGeometry
+    from crankpress.process.tdc import analyse_fired_cycle
+
+    levels = np.array([-8.526512829121202e-14, -5.684341886080802e-14, -1.50428469916663e-14,
+                       1.3378862438737708e-14, 4.1800571869141715e-14])
+    digits = ("223333232333323223223322323322233332333232232323423323323232333233333322333323333333333333"
+              "233332323333333332323232322323333332332323333223233222233232333100100110101110110110001101"
+              "010001011100100110111010100111000011100011001101000001010011000111110101011101001010100111"
+              "110011011110001111111100010011111110000010011110001100100111001010110001011101011011001111"
+              "1")
+    geom = EngineGeometry(bore_m=0.081, stroke_m=0.0776, conrod_m=0.14, compression_ratio=11.5, n_cylinders=4,
+                          firing_tdc_deg=(0.0, 540.0, 180.0, 360.0))
+    x = np.arange(-180.0, 181.0)
+    for p in (levels[[int(c) for c in digits]], np.zeros(x.size), np.full(x.size, 3.0e-13)):
+        got = analyse_fired_cycle(geom, x, p, 0.0)
+        assert got == "no combustion (no heat release: a motored cycle)", got
 
 
 def test_cov_problem():
