@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from ..recording.blocks import CycleFlag
@@ -72,12 +73,16 @@ def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: 
         w0, w1 = int(np.searchsorted(th, lo - 1e-9, "left")), int(np.searchsorted(th, hi + 1e-9, "right"))
         if w1 > w0:
             group = ccs[k:m]
-            seg = np.array([cc.p_bar[w0:w1] for cc in group])
+            n_th = th.shape[0]
+            h = _rise_points(th) if n_th > 1 else 0
+            a, b = max(0, w0 - h), min(n_th, w1 + h)  # the window and the h points each side its means take in
+            wide = np.array([cc.p_bar[a:b] for cc in group])
+            seg = wide[:, w0 - a:w1 - a]
             j = np.where(np.isnan(seg), -np.inf, seg).argmax(axis=1)  # np.nanargmax
             j[~np.isfinite(seg).any(axis=1)] = -1
             top = seg[np.arange(len(group)), j]
             p_bdc = _interp_rows(-180.0, th, group)
-            rise, _ = compression_rise_bar(th, np.array([cc.p_bar for cc in group]), w0, w1)
+            rise = compression_rise_bar(th, group, wide, a, w0, w1, enough=MIN_COMPRESSION_RISE_BAR)
             with np.errstate(invalid="ignore"):
                 at_pegging = ((j < 0) | ~(top > np.maximum(p_bdc, 0.0))
                               | (rise <= MIN_COMPRESSION_RISE_BAR))
@@ -87,39 +92,83 @@ def cycle_flags(ccs: Sequence[CylinderCycle], config: MetricsConfig, tdc_known: 
     return out.tolist()
 
 
-def compression_rise_bar(th: np.ndarray, p: np.ndarray, w0: int, w1: int) -> tuple[np.ndarray, np.ndarray]:
-    """How far each row of ``p`` (cycles on the fine grid ``th``, local deg) rises from intake BDC to
-    the top of its Pmax search window ``th[w0:w1]``, and its pressure at intake BDC, both as means over
-    ``2 h + 1`` points, ``h = round(RISE_HALF_WIDTH_DEG / step)`` (so that a channel's noise and its
-    last bit average out): the highest mean centred on a point of the window minus the mean centred on
-    the first point at or after -180 deg. A mean that takes in a non-finite point is left out (none
-    left, or the one at intake BDC: NaN, and the rule does not flag)."""
-    n, m = p.shape
-    nan = np.full(n, np.nan)
-    if th.shape[0] < 2 or n == 0:
-        return nan, nan.copy()
-    h = max(1, int(round(RISE_HALF_WIDTH_DEG / float(th[1] - th[0]))))
+def compression_rise_bar(th: np.ndarray, ccs: Sequence[CylinderCycle], wide: np.ndarray, a: int, w0: int,
+                         w1: int, *, enough: float = math.inf) -> np.ndarray:
+    """How far each cycle of ``ccs`` (on the fine grid ``th``, local deg) rises from intake BDC to the top
+    of its Pmax search window ``th[w0:w1]``, bar, as means over ``2 h + 1`` points, ``h =
+    round(RISE_HALF_WIDTH_DEG / step)`` (so that a channel's noise and its last bit average out): the
+    highest mean centred on a point of the window minus the mean centred on the first point at or after
+    -180 deg. ``wide``: the cycles' points ``a ..`` (the window and the ``h`` points each side, where the
+    grid has them). A mean that takes in a non-finite point is left out (none left, or the one at intake
+    BDC: NaN, and the rule does not flag). One pass of a running sum per cycle (:func:`_rise_rows`; a
+    plain-NumPy reference in ``tests/process/test_cycle_batches.py``), which stops at the first mean more
+    than ``enough`` above intake BDC: the rise is then that mean's, at least ``enough`` (all the rule asks:
+    a compressing cylinder passes within the first degrees of the window)."""
+    n, m = len(ccs), th.shape[0]
+    rise = np.full(n, np.nan)
+    if m < 2 or n == 0:
+        return rise
+    h = _rise_points(th)
     lo, hi = max(w0, h), min(w1, m - h)
     k = int(np.searchsorted(th, -180.0 - 1e-9, "left"))
     if hi <= lo or not h <= k < m - h:
-        return nan, nan.copy()
-    finite = np.isfinite(p)
-    s = np.zeros((n, m + 1))
-    np.cumsum(np.where(finite, p, 0.0), axis=1, out=s[:, 1:])
-    bad = np.zeros((n, m + 1), dtype=np.int64)
-    np.cumsum(~finite, axis=1, out=bad[:, 1:])
+        return rise
+    bdc = np.array([cc.p_bar[k - h:k + h + 1] for cc in ccs])
+    _rise_rows(np.ascontiguousarray(wide, dtype=np.float64), lo - a, hi - a, bdc, h, float(enough), rise)
+    return rise
+
+
+def _rise_points(th: np.ndarray) -> int:
+    """``h`` of :func:`compression_rise_bar`: the points of the grid ``th`` (two or more) each side of a mean."""
+    return max(1, int(round(RISE_HALF_WIDTH_DEG / float(th[1] - th[0]))))
+
+
+@numba.njit(cache=True, nogil=True)
+def _rise_rows(win: np.ndarray, lo: int, hi: int, bdc: np.ndarray, h: int, enough: float,
+               rise: np.ndarray) -> None:  # pragma: no cover
+    """:func:`compression_rise_bar` of every row into ``rise``: the top of the means over ``win[r, i - h:i +
+    h + 1]`` at every ``i`` of ``lo .. hi - 1`` (a running sum) less the mean of ``bdc[r]`` (``2 h + 1``
+    points); a row's scan stops at the first mean more than ``enough`` above that."""
     width = 2 * h + 1
-
-    def means(a: int, b: int) -> np.ndarray:  # the means centred on points a..b-1
-        out = (s[:, a + h + 1:b + h + 1] - s[:, a - h:b - h]) / width
-        out[(bad[:, a + h + 1:b + h + 1] - bad[:, a - h:b - h]) > 0] = np.nan
-        return out
-
-    win = means(lo, hi)
-    ok = np.isfinite(win).any(axis=1)
-    top = np.where(ok, np.where(np.isfinite(win), win, -np.inf).max(axis=1), np.nan)
-    base = means(k, k + 1)[:, 0]
-    return top - base, base
+    for r in range(win.shape[0]):
+        s = 0.0
+        finite = True
+        for j in range(width):
+            v = bdc[r, j]
+            if math.isfinite(v):
+                s += v
+            else:
+                finite = False
+        b = s / width if finite else math.nan
+        s = 0.0
+        bad = 0
+        for j in range(lo - h, lo + h + 1):
+            v = win[r, j]
+            if math.isfinite(v):
+                s += v
+            else:
+                bad += 1
+        top = -math.inf
+        seen = False
+        for i in range(lo, hi):
+            if i > lo:
+                v_in, v_out = win[r, i + h], win[r, i - h - 1]
+                if math.isfinite(v_in):
+                    s += v_in
+                else:
+                    bad += 1
+                if math.isfinite(v_out):
+                    s -= v_out
+                else:
+                    bad -= 1
+            if bad == 0:
+                mean = s / width
+                if mean > top:
+                    top = mean
+                seen = True
+                if top - b > enough:
+                    break
+        rise[r] = top - b if seen else math.nan
 
 
 def _interp_rows(x: float, xp: np.ndarray, ccs: Sequence[CylinderCycle]) -> np.ndarray:
