@@ -250,8 +250,8 @@ def no_compression_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, f
     median Pmax, whether the channel read the ADC rail, and what to check. ``clipped``: (cylinder,
     saturation fraction, highest sample bar) of every cycle, ``pmax_bar`` its Pmax, both in the order of
     ``flags``. On some cylinders and not on others it is the channel (a dead channel: a cable, the charge
-    amplifier, the gain; the TDC is the engine's); on every indicated cylinder the TDC offset or the
-    pegging are named first."""
+    amplifier, the gain; the TDC is the engine's); on every indicated cylinder (more than one) one warning
+    names the TDC offset and the pegging first."""
     per: dict[int, list[int]] = {}
     total: dict[int, int] = {}
     for k, (fl, (cyl, _, _)) in enumerate(zip(flags, clipped)):
@@ -259,6 +259,12 @@ def no_compression_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, f
         if fl & CycleFlag.PMAX_AT_PEGGING:
             per.setdefault(cyl, []).append(k)
     every = len(per) == len(total)
+    if every and len(total) > 1:  # one cause for all: the TDC offset or the pegging, more likely than every channel
+        n, n_all = sum(len(v) for v in per.values()), sum(total.values())
+        return [f"{n} of {n_all} cycles of every cylinder ({', '.join(f'p_cyl{c}' for c in sorted(per))}) show no "
+                f"compression (not {MIN_COMPRESSION_RISE_BAR:g} bar above intake BDC): check the TDC offset "
+                "(tdc_offset_deg, `crankpress tdc`) and the pegging first, then each channel's cable, charge "
+                "amplifier and gain; excluded from the statistics"]
     out = []
     for cyl in sorted(per):
         ks = per[cyl]
@@ -266,9 +272,7 @@ def no_compression_warnings(flags: Sequence[int], clipped: Sequence[tuple[int, f
         level = f"Pmax {np.nanmedian(p):.2f} bar" if np.isfinite(p).any() else "no Pmax"
         stuck = sum(_stuck(flags[k], clipped[k][1]) for k in ks)
         rail = f"; {'all' if stuck == len(ks) else stuck} of them stuck at the ADC rail" if stuck else ""
-        check = ("so on every cylinder: check the TDC offset (tdc_offset_deg, `crankpress tdc`) and the pegging first, "
-                 "then each channel's cable, charge amplifier and gain" if every and len(total) > 1 else
-                 "a dead channel? check its cable and connector, that its charge amplifier is in operate (not "
+        check = ("a dead channel? check its cable and connector, that its charge amplifier is in operate (not "
                  "reset), its gain and the ADC input it is wired to")
         out.append(f"{len(ks)} of {total[cyl]} cycles of cylinder {cyl} (channel p_cyl{cyl}) show no compression "
                    f"({level}, not {MIN_COMPRESSION_RISE_BAR:g} bar above intake BDC{rail}): {check}; excluded from "

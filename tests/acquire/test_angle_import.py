@@ -388,8 +388,14 @@ def test_an_exports_zero_is_checked_against_its_fired_cycles(root, capsys, engin
     raw = root / f"{tag}.mcap"
     assert main(["import", str(path), "--map", str(root / f"{tag}.toml"), "-o", str(raw), "--quiet"]) == 0
     capsys.readouterr()
-    assert main(["process", str(raw), "-o", str(root / f"{tag}_p.mcap"), "--step", "0.1"]) == 0
+    # a zero off by the gas-exchange TDC puts each Pmax window on the gas exchange: no compression seen in
+    # any cycle, so none is usable (exit 1, the file kept for its flags) and the zero to set is named
+    status = main(["process", str(raw), "-o", str(root / f"{tag}_p.mcap"), "--step", "0.1"])
+    assert status == (1 if file_tdc_deg == 360.0 else 0)
     out = " ".join(capsys.readouterr().out.split())
+    if file_tdc_deg == 360.0:  # one line for the cylinders together, the TDC before the channels
+        assert out.count("show no compression") == 1 and "of every cylinder" in out and \
+            out.index("check the TDC offset") < out.index("each channel's cable"), out
     if file_tdc_deg == 0.0:
         assert "zero_deg" not in out
         return
@@ -398,4 +404,4 @@ def test_an_exports_zero_is_checked_against_its_fired_cycles(root, capsys, engin
     said = re.search(r"set zero_deg = (-?[0-9.]+) in the mapping's \[angle\] table", out)
     assert said is not None, out
     assert abs((float(said.group(1)) - file_tdc_deg + 360.0) % 720.0 - 360.0) < 0.5
-    assert "intake BDC" not in out  # the pegging's warning follows from the zero: not said beside it
+    assert "the pegged cylinder pressure at intake BDC reads" not in out  # it follows from the zero: not said beside it

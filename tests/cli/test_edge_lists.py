@@ -27,7 +27,7 @@ from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.acquire.sources import SourceError
 from crankpress.cli import main
 from crankpress.process.teeth import teeth_init, teeth_step
-from crankpress.recording.blocks import AnalogBlock, Marker, ToothBlock, TruthCycle
+from crankpress.recording.blocks import AnalogBlock, CycleFlag, Marker, ToothBlock, TruthCycle
 from crankpress.recording.reader import open_recording
 
 ENGINE4 = {"n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0), "bore_m": 0.0719, "stroke_m": 0.082,
@@ -218,15 +218,19 @@ def test_the_cam_decides_the_phase_and_agrees_with_the_pressure(tmp_path, mode):
 
 def test_the_cam_fixes_the_phase_where_the_pressure_cannot(tmp_path, capsys):
     """Dead cylinder channels: without the cam processing stops (no firing TDC from the
-    pressure); with it the cycles are cut and the kinematics is on the truth's angles."""
+    pressure); with it the cycles are cut and the kinematics is on the truth's angles, and every cycle
+    is flagged for its dead channel (none usable: exit status 1, the derived file kept for its flags)."""
     blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5).blocks())
     raw, out = _pressure_case(tmp_path, blocks, cam=False, dead=True)
     capsys.readouterr()
     assert main(["process", str(raw), "-o", str(out), "-q"]) != 0
     assert "cannot tell the firing TDC" in capsys.readouterr().err
     raw, out = _pressure_case(tmp_path, blocks, cam=True, dead=True)
-    assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
-    assert len(open_recording(out).blocks("/derived/cycles")) > 12
+    capsys.readouterr()
+    assert main(["process", str(raw), "-o", str(out), "-q"]) == 1
+    assert "no usable cycle" in capsys.readouterr().err
+    cycles = open_recording(out).blocks("/derived/cycles")
+    assert len(cycles) > 12 and all(m.flags & CycleFlag.PMAX_AT_PEGGING for m in cycles)
     assert _kinematics_vs_truth(out, truth_arrays(blocks))[2] < 0.01
 
 
