@@ -116,3 +116,21 @@ def _glitch(blocks, at_s):
             done = True
         out.append(b)
     return out
+
+
+def recorded_points(tmp, cfg, points, *, cycles: int, seed: int) -> list:
+    """The CycleSets of the simulated test points ``points`` ((rpm, N m), ...) of configuration ``cfg``, each
+    recorded (``cycles`` engine cycles, simulator seed ``seed + i``) and processed with the simulated
+    encoder's calibration into the folder ``tmp``, as ``crankpress record`` and ``process`` do."""
+    from crankpress.acquire.capture import record
+    from crankpress.process.dataset import load_cycles
+    from crankpress.process.offline import process_recording
+
+    cal, sets = calibration(), []
+    for i, (rpm, nm) in enumerate(points):
+        raw, der = tmp / f"{rpm}_{nm}.mcap", tmp / f"{rpm}_{nm}_p.mcap"
+        record(SimTestBed(cfg, speed_rpm=float(rpm), load_nm=float(nm), cycles=cycles, seed=seed + i), raw,
+               progress=False)
+        process_recording(raw, der, calibration=cal, progress=False)
+        sets.append(load_cycles(der))
+    return sets

@@ -11,15 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
-from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.model.baselines import LaggedInverse
 from crankpress.model.estimator import EstimatorKind
 from crankpress.model.map_check import fit_prior, score
 from crankpress.model.workflow import PRIOR_FORM_KEY, TrainSettings, train_recordings
-from crankpress.process.dataset import load_cycles
-from crankpress.process.offline import process_recording
 
 POINTS = ((1000, 10), (1000, 20), (2000, 10), (2000, 20))
 #: The study's engine d: the default engine on a dual-mass flywheel (core/cli/study.py SIM_ENGINES).
@@ -28,15 +24,10 @@ INPUTS = ("alpha", "omega")
 
 
 def _train(tmp, coupling: dict | None):
-    from helpers.processing import calibration
+    from helpers.processing import recorded_points
 
     cfg = SimConfig().replace(adc={"sample_rate_hz": 20e3}, **({"coupling": coupling} if coupling else {}))
-    cal, sets = calibration(), []
-    for i, (rpm, nm) in enumerate(POINTS):
-        raw, der = tmp / f"{rpm}_{nm}.mcap", tmp / f"{rpm}_{nm}_p.mcap"
-        record(SimTestBed(cfg, speed_rpm=float(rpm), load_nm=float(nm), cycles=60, seed=70 + i), raw, progress=False)
-        process_recording(raw, der, calibration=cal, progress=False)
-        sets.append(load_cycles(der))
+    sets = recorded_points(tmp, cfg, POINTS, cycles=60, seed=70)
     settings = TrainSettings(prior=EstimatorKind.LAGGED_INVERSE, epochs=1, hidden=2, train_cycles=30, val_cycles=10,
                              gap=0, block_cycles=10)
     return train_recordings(sets, settings, names=[f"{rpm}/{nm}" for rpm, nm in POINTS])

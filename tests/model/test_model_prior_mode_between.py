@@ -7,13 +7,9 @@ from __future__ import annotations
 
 import pytest
 
-from crankpress.acquire.capture import record
 from crankpress.acquire.sim.config import SimConfig
-from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.model.estimator import EstimatorKind
 from crankpress.model.workflow import TrainSettings, evaluate, train_recordings
-from crankpress.process.dataset import load_cycles
-from crankpress.process.offline import process_recording
 
 #: The simulator's default engine (its encoder: tests/helpers calibration) with a 38 Hz coupling mode:
 #: a three-cylinder fires at 25 and 50 Hz at the trained 1000 and 2000 rpm.
@@ -23,15 +19,9 @@ POINTS = ((1000, 10), (1000, 20), (2000, 10), (2000, 20))
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from helpers.processing import calibration
+    from helpers.processing import recorded_points
 
-    tmp = tmp_path_factory.mktemp("mode_between")
-    cal, sets = calibration(), []
-    for i, (rpm, nm) in enumerate(POINTS):
-        raw, der = tmp / f"{rpm}_{nm}.mcap", tmp / f"{rpm}_{nm}_p.mcap"
-        record(SimTestBed(CFG, speed_rpm=float(rpm), load_nm=float(nm), cycles=60, seed=90 + i), raw, progress=False)
-        process_recording(raw, der, calibration=cal, progress=False)
-        sets.append(load_cycles(der))
+    sets = recorded_points(tmp_path_factory.mktemp("mode_between"), CFG, POINTS, cycles=60, seed=90)
     settings = TrainSettings(prior=EstimatorKind.LAGGED_INVERSE, epochs=1, hidden=2, train_cycles=30, val_cycles=10,
                              gap=0, block_cycles=10)
     return train_recordings(sets, settings, names=[f"{rpm}/{nm}" for rpm, nm in POINTS])
