@@ -679,7 +679,14 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
     symmetry axis). ``engine_path`` names the description the note says to write the offset into (a
     copy of it, :func:`tdc_command`, with ``calibration_option`` and ``engine_override``);
     ``say`` gets the line that the estimate is being made (with ``progress``)."""
-    from .tdc import FIRED_MIN_CYCLES, METHODS_TOLERANCE_DEG, TdcError, find_fired_tdc_offset, find_tdc_offset
+    from .tdc import (
+        FIRED_KNOWN_BIAS,
+        FIRED_MIN_CYCLES,
+        METHODS_TOLERANCE_DEG,
+        TdcError,
+        find_fired_tdc_offset,
+        find_tdc_offset,
+    )
 
     info, override, cal, src = plan.info, plan.override, plan.calibration, plan.src
     stated = (override or info.engine).tdc_offset_deg
@@ -726,7 +733,8 @@ def estimate_tdc_offset(plan: ProcessPlan, *, engine_path: str | Path | None = N
                 "engine description ([engine] tdc_offset_deg), e.g. with `crankpress tdc` on motored cycles")
         return {}, note
     note = (f"TDC offset estimated from {res.n} fired cylinder-cycles: tdc_offset_deg = {res.offset_deg:+.2f} deg "
-            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}); to make it permanent, "
+            f"(median; spread {res.std_deg:.2f} deg std over cycles; method: {res.method}; known bias: "
+            f"{FIRED_KNOWN_BIAS}); to make it permanent, "
             f"write it into {where}: `{command(True)}`")
     return {"tdc_offset_deg": res.offset_deg}, note
 

@@ -1403,6 +1403,12 @@ def _median_se_deg(res: FiredTdcResult) -> float:
     return 1.25 * res.std_deg / math.sqrt(max(res.n, 1))
 
 
+#: What the fired-cycle estimate is known to be off by (said beside it by ``tdc --fired`` and ``process``).
+FIRED_KNOWN_BIAS = ("on the simulator's fired cycles -0.5..+0.1 deg; heat loss and blow-by before combustion (not "
+                    "simulated) put it early by up to about the motored loss angle (0.5..1 deg), a sensor's thermal "
+                    "shock late (+0.9 deg at 0.3 bar, +2.1 at 0.5 bar, +4.0 at 1 bar; docs/processing-pressure.md)")
+
+
 #: What :func:`clock_drift_warning` advises to set when the ADC's clock drifts against the counters'.
 CLOCK_DRIFT_FIX = ("the ADC's sample rate (an import's `[analog] sample_rate_hz`) or put the counters and the ADC "
                    "on one clock")

@@ -132,7 +132,7 @@ def format_fired_summary(res: FiredTdcResult, source: Path, reference: str = "th
     :func:`format_tdc_summary`'s."""
     import numpy as np
 
-    from ..process.tdc import _wrap_180, rejection_groups
+    from ..process.tdc import FIRED_KNOWN_BIAS, _wrap_180, rejection_groups
 
     speed = f"{res.speed_rpm:g} rpm, " if res.speed_rpm else ""
     per = ", ".join(f"cyl {c} {_wrap_180(float(np.median(v))):+.3f} ({len(v)})"
@@ -142,9 +142,7 @@ def format_fired_summary(res: FiredTdcResult, source: Path, reference: str = "th
              f"  method: {res.method}",
              f"  median {res.offset_deg:+.3f} deg, spread {res.std_deg:.3f} deg std over {res.n} cylinder-cycles "
              f"(per cylinder: {per or '-'}); start of combustion found {res.soc_deg:+.1f} deg (median)",
-             "  known bias: on the simulator's fired cycles -0.5..+0.1 deg; heat loss and blow-by before combustion "
-             "(not simulated) put the estimate early by up to about the motored loss angle (0.5..1 deg), a sensor's "
-             "thermal shock late (+0.9 deg at 0.3 bar; docs/processing-pressure.md)",
+             f"  known bias: {FIRED_KNOWN_BIAS}",
              f"  cylinder-cycles used {res.n}, rejected {len(res.rejected)}"]
     for n, example in rejection_groups(res.rejected):
         lines.append(f"    {n} x {example}")
