@@ -81,18 +81,6 @@ def _write_message(records: RecordBuilder, channel_id: int, log_time: int, data:
     records.write(data)
 
 
-#: A MessageIndex record's opcode, length, channel id and the byte length of its (time, offset) pairs.
-_INDEX_HEAD = struct.Struct("<BQHI")
-
-
-def _write_message_index(records: RecordBuilder, channel_id: int, entries: list[tuple[int, int]]) -> None:
-    """A MessageIndex record into ``records``: the bytes ``mcap.records.MessageIndex.write`` gives (the pairs as
-    little-endian uint64), in one write instead of two a pair."""
-    pairs = struct.pack(f"<{2 * len(entries)}Q", *(v for pair in entries for v in pair))
-    records.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, _INDEX_HEAD.size - 9 + len(pairs), channel_id, len(pairs))
-                  + pairs)
-
-
 class _OpenChunk:
     """The chunk in progress: its serialised records and per-channel message indexes."""
 
@@ -435,7 +423,7 @@ class LevelledWriter:
         if self._index_types & IndexType.MESSAGE:
             for channel_id, message_index in chunk.message_indexes.items():
                 index.message_index_offsets[channel_id] = message_index_start + self._records.count
-                _write_message_index(self._records, channel_id, message_index.records)
+                message_index.write(self._records)
         index.message_index_length = self._records.count
         self._write_pending()
         self._chunk_indexes.append(index)
