@@ -430,7 +430,7 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
 
     cycles = config.cycles_config()
     indicated = cycles.indicated
-    unknown = config.kind != "angle" and config.tdc_offset_deg is None
+    unknown = tdc_unknown(config)
     order = channel_order_warning(sample.blocks, cycles.firing_tdc_deg, indicated, [f"p_cyl{c}" for c in indicated])
     bdc = None if unknown else intake_bdc_warning(sample.blocks, cycles.firing_tdc_deg, indicated,
                                                   cycles.pegging_method)
@@ -443,6 +443,7 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
                 found = [misplaced]
     else:
         first = fired_check(config.geometry, sample.blocks, indicated)
+        last = None
         if unknown and unknown_offset_fix is not None:
             last = fired_check(config.geometry, list(sample.tail), indicated)
             found.insert(0, unknown_offset_warning([first, last], offset_frame(config.kind), unknown_offset_fix))
@@ -450,7 +451,7 @@ def pressure_checks(config: PipelineConfig, info: RecordingInfo, sample: Any, sr
             found.append(stated_offset_warning(config.geometry, config.tdc_offset_deg, sample.blocks, indicated,
                                                f"crankpress tdc {shell_word(src)} --fired", fired=first))
         found.append(clock_drift_warning(config.geometry, sample.blocks, list(sample.tail), indicated,
-                                         recorded_adc_rate_hz(info.metadata), CLOCK_DRIFT_FIX, first=first,
+                                         recorded_adc_rate_hz(info.metadata), CLOCK_DRIFT_FIX, first=first, last=last,
                                          tdc_speed_ratio=sample.tdc_speed_ratio(config.geometry, indicated),
                                          applied_ppm=adc_clock_ppm))
     return [w for w in found if w is not None]
@@ -659,6 +660,12 @@ def tdc_command(src: str | Path, *, fired: bool, engine_path: str | Path | None 
     else:
         out = "engine.toml"
     return " ".join([*parts, "-o", out])
+
+
+def tdc_unknown(config: PipelineConfig) -> bool:
+    """Whether ``config``'s chain counts its angles from the index or the wheel frame: no TDC offset (an
+    angle-domain export's axis states its TDC)."""
+    return config.kind != "angle" and config.tdc_offset_deg is None
 
 
 def offset_frame(chain: str) -> str:

@@ -1425,8 +1425,8 @@ def recorded_adc_rate_hz(metadata: dict) -> float | None:
 def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPressure],
                         last_blocks: Sequence[CylinderPressure], cylinders: Sequence[int] | None,
                         sample_rate_hz: float | None, fix: str, *,
-                        first: FiredTdcResult | None = None, tdc_speed_ratio: float = 1.0,
-                        applied_ppm: float = 0.0) -> str | None:
+                        first: FiredTdcResult | None = None, last: FiredTdcResult | None = None,
+                        tdc_speed_ratio: float = 1.0, applied_ppm: float = 0.0) -> str | None:
     """A warning when the fired-cycle TDC of the last engine cycles lies more than
     :data:`CLOCK_DRIFT_MIN_DEG` (and :data:`CLOCK_DRIFT_SIGMAS` standard errors) from that of the first,
     else None (also when either estimate is unusable, or the two samples overlap).
@@ -1437,7 +1437,8 @@ def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPre
     (50 ppm: 14 deg after 32 s at 1500 rpm, net IMEP 35 % off at the end), while Pmax stays right.
     The drift over the crank angle between the two samples gives ``e``, divided by ``tdc_speed_ratio``
     (:meth:`PressureSample.tdc_speed_ratio`: the drift is measured at TDC, where the crank turns slower
-    than on average). ``first``: :func:`fired_check` of ``first_blocks``, when the caller has it already;
+    than on average). ``first``, ``last``: :func:`fired_check` of ``first_blocks``, ``last_blocks``, when the
+    caller has them already;
     ``applied_ppm``: the clock the samples were placed by already (``--adc-clock-ppm``), which the
     warning adds to what it finds.
     """
@@ -1448,7 +1449,7 @@ def clock_drift_warning(geom: EngineGeometry, first_blocks: Sequence[CylinderPre
     a = first if first is not None else fired_check(geom, first_blocks, cylinders)
     if a is None or a.usable() is not None:
         return None
-    b = fired_check(geom, last_blocks, cylinders)
+    b = last if last is not None else fired_check(geom, last_blocks, cylinders)
     shift_deg = 0.0
     if b is None or b.usable() is not None:
         # drifted beyond the fit's search range (hundreds of ppm): look again where the peaks have moved to

@@ -239,7 +239,13 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     from ..process.adc import adc_correction
     from ..process.calibration import EncoderCalibration, encoder_ppr
     from ..process.derived import open_derived
-    from ..process.offline import derived_source_metadata, end_of_run_warnings, offset_frame, pressure_sample
+    from ..process.offline import (
+        derived_source_metadata,
+        end_of_run_warnings,
+        offset_frame,
+        pressure_sample,
+        tdc_unknown,
+    )
     from ..process.pipeline import LivePipeline, PipelineConfig
     from ..recording.info import RecordingInfo
     from ..wording import shell_word
@@ -257,7 +263,7 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                          stated=f"--engine {args.engine}" if stated is not None else "the recording's engine")
     for line in adc.notes:
         print(line)
-    unknown_offset = config.kind != "angle" and config.tdc_offset_deg is None
+    unknown_offset = tdc_unknown(config)
     if unknown_offset:
         then = ("the end of the recording says where the fired cycles put TDC" if config.with_pressure
                 else "state it in the engine description ([engine] tdc_offset_deg, --engine)")
