@@ -179,10 +179,11 @@ def _finite(v: float) -> float | None:
 
 def leave_one_point_out(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[str], names: Sequence[str],
                         prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None,
-                        form: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                        form: dict[str, Any] | None = None, full: Any = None) -> list[dict[str, Any]]:
     """Per trained point (three or more): the prior fitted on the others (decoupling ``driveline``,
     identified on all of them: not refitted, so slightly optimistic), scored on its
-    validation cycles (``lopo``), the prior fitted on all, scored on the same cycles (``all``),
+    validation cycles (``lopo``), the prior fitted on all (``full``, when the caller has fitted it
+    already with :func:`fit_prior` on every trained point), scored on the same cycles (``all``),
     the point's scaled distance to the nearest other point and whether it lies outside their
     hull (``extrapolation``). Plain data, no timings: a model file is the same for the same data."""
     trained = [i for i, p in enumerate(parts) if len(p.train)]
@@ -190,7 +191,8 @@ def leave_one_point_out(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: 
         raise ValueError(f"leave one point out needs {MIN_LOPO_POINTS} or more trained points, got {len(trained)}")
     pts = [point_of(sets[i], parts[i].train) for i in trained]
     a, b = scales(pts)
-    full = fit_prior(sets, parts, trained, inputs, prior, driveline, form)
+    if full is None:
+        full = fit_prior(sets, parts, trained, inputs, prior, driveline, form)
     rows = []
     for n, i in enumerate(trained):
         others = [p for m, p in enumerate(pts) if m != n]
@@ -405,10 +407,11 @@ def too_few_note(n: int) -> str:
 
 def map_check(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[str], names: Sequence[str],
               prior: EstimatorKind = EstimatorKind.LAGGED_INVERSE, driveline: Any = None,
-              form: dict[str, Any] | None = None) -> dict[str, Any]:
+              form: dict[str, Any] | None = None, lopo: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """The provenance entries of a model trained on the ``parts[i].train`` cycles of ``sets``:
     :data:`MAP_CHECK_KEY` (``lopo`` rows or None, ``note``, ``suggestions``, ``per_distance``) and,
-    with :data:`MIN_LOPO_POINTS` or more trained points, :data:`MAP_UNCERTAINTY_KEY`.
+    with :data:`MIN_LOPO_POINTS` or more trained points, :data:`MAP_UNCERTAINTY_KEY`. ``lopo``: the
+    :func:`leave_one_point_out` rows of these arguments when the caller has them already (not checked).
 
     ``driveline``: the driveline the model's prior decouples (identified from the recordings);
     the left-out fits decouple it too, and the map term then has no mode slope
@@ -425,8 +428,8 @@ def map_check(sets: Sequence[CycleSet], parts: Sequence[Any], inputs: Sequence[s
     if doc["note"] is None and len(trained) < MIN_LOPO_POINTS:
         doc["note"] = too_few_note(len(trained))
     elif doc["note"] is None:
-        rows = leave_one_point_out(sets, parts, inputs, names, prior, driveline, form)
-        doc["lopo"] = rows
+        doc["lopo"] = lopo if lopo is not None else leave_one_point_out(sets, parts, inputs, names, prior,
+                                                                        driveline, form)
     doc["suggestions"] = suggestions(sets, parts, names)
     if doc["lopo"]:
         rows = doc["lopo"]

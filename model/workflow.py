@@ -58,8 +58,8 @@ METHODS = (EstimatorKind.RAGD, EstimatorKind.TEACHER_FORCED, EstimatorKind.PHYSI
            EstimatorKind.AVERAGE_CYCLE, EstimatorKind.INVERSE_MODEL, EstimatorKind.LAGGED_INVERSE)
 #: Priors RAGD can learn on (``train --prior``): the estimator (None: no prior) -> what it is.
 PRIORS = {None: "the network alone (the paper's model)",
-          EstimatorKind.LAGGED_INVERSE: "a linear inverse with lagged accelerations (LaggedInverse); the network "
-                                        "learns its residual"}
+          EstimatorKind.LAGGED_INVERSE: "an inverse regression on lagged accelerations (LaggedInverse); the "
+                                        "network learns its residual"}
 #: How ``--prior`` and the study's settings spell "no prior".
 NO_PRIOR = "none"
 
@@ -374,12 +374,15 @@ NONLINEAR_GAIN_MIN = 2.0
 
 
 def prior_form(sets: Sequence[CycleSet], parts: Sequence[Split], inputs: Sequence[str],
-               driveline: DrivelineFit | CouplingFit | None) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+               driveline: DrivelineFit | CouplingFit | None, names: Sequence[str] | None = None,
+               ) -> tuple[dict[str, Any] | None, dict[str, Any], list[dict[str, Any]] | None]:
     """The lagged-inverse prior's form across several operating points: :data:`NONLINEAR_FORM` (returned
     as its options) where it cuts the first-order fit's validation error by :data:`NONLINEAR_GAIN_MIN` or
     more and each trained point left out is predicted by the others no worse than by the first order
-    (three or more points), else None (first order), and the record of what decided (plain data, for the
-    provenance).
+    (three or more points), else None (first order); the record of what decided (plain data, for the
+    provenance); and the leave-one-point-out rows of the chosen form where they were computed (the
+    recordings named by ``names``, default their indices), for :func:`~crankpress.model.map_check.map_check`
+    to use rather than fit again (else None).
 
     Each form is fitted on the training cycles of every point (:func:`~crankpress.model.map_check.fit_prior`,
     decoupling ``driveline``) and scored on their validation cycles, the mean of |Pmax error| of all of
@@ -398,30 +401,34 @@ def prior_form(sets: Sequence[CycleSet], parts: Sequence[Split], inputs: Sequenc
                               "form": {k: list(v) if isinstance(v, tuple) else v for k, v in NONLINEAR_FORM.items()}}
     if len(trained) < MIN_LOPO_POINTS:  # between the points it could not be checked
         record["reason"] = f"{len(trained)} trained points; the nonlinear form needs {MIN_LOPO_POINTS} or more"
-        return None, record
+        return None, record, None
 
     def pooled(values: list[tuple[float | None, int]]) -> float | None:
         ok = [(v, n) for v, n in values if v is not None]
         return sum(v * n for v, n in ok) / sum(n for _, n in ok) if ok else None
 
     errors: dict[str, float | None] = {}
+    fits = {}
     for name, form in forms.items():
-        est = fit_prior(sets, parts, trained, inputs, EstimatorKind.LAGGED_INVERSE, driveline, form)
-        errors[name] = pooled([(score(est, inputs, sets[i], parts[i].val)["pmax_pct"]["mean_abs"], len(parts[i].val))
-                               for i in trained])
+        fits[name] = fit_prior(sets, parts, trained, inputs, EstimatorKind.LAGGED_INVERSE, driveline, form)
+        errors[name] = pooled([(score(fits[name], inputs, sets[i], parts[i].val)["pmax_pct"]["mean_abs"],
+                                len(parts[i].val)) for i in trained])
     record["validation_pmax_pct"] = errors
     first, nonlinear = errors["first_order"], errors["nonlinear"]
     if first is None or nonlinear is None or nonlinear * NONLINEAR_GAIN_MIN > first:
-        return None, record
-    names = [str(i) for i in range(len(sets))]
-    lopo = {name: pooled([(r["lopo"]["pmax_pct"]["mean_abs"], r["cycles"])
-                          for r in leave_one_point_out(sets, parts, inputs, names, EstimatorKind.LAGGED_INVERSE,
-                                                       driveline, form)])
+        return None, record, None
+    names = [str(i) for i in range(len(sets))] if names is None else list(names)
+    # leave_one_point_out's own all-points fit is this one when every trained point has validation cycles
+    same = trained == [i for i, p in enumerate(parts) if len(p.train)]
+    rows = {name: leave_one_point_out(sets, parts, inputs, names, EstimatorKind.LAGGED_INVERSE, driveline, form,
+                                      full=fits[name] if same else None)
             for name, form in forms.items()}
+    lopo = {name: pooled([(r["lopo"]["pmax_pct"]["mean_abs"], r["cycles"]) for r in rows[name]]) for name in forms}
     record["left_out_pmax_pct"] = lopo
     record["used"] = lopo["nonlinear"] is not None and lopo["first_order"] is not None and \
         lopo["nonlinear"] <= lopo["first_order"]
-    return (dict(NONLINEAR_FORM) if record["used"] else None), record
+    return (dict(NONLINEAR_FORM) if record["used"] else None), record, rows["nonlinear" if record["used"] else
+                                                                             "first_order"]
 
 
 def prior_form_text(record: dict[str, Any] | None) -> str | None:
@@ -818,12 +825,12 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
         method_key(planned, s.default, option="--default", what="this training")
     if announce is not None:
         announce(out)
-    driveline, form = None, None
+    driveline, form, lopo = None, None, None
     if prior is EstimatorKind.LAGGED_INVERSE and s.driveline != "none":
         driveline, prov[DRIVELINE_KEY] = identified_driveline(sets, parts, cs, split, s.inputs,
                                                               nonlinear=s.driveline == "nonlinear")
     if prior is EstimatorKind.LAGGED_INVERSE and len(sets) > 1:
-        form, prov[PRIOR_FORM_KEY] = prior_form(sets, parts, s.inputs, driveline)
+        form, prov[PRIOR_FORM_KEY], lopo = prior_form(sets, parts, s.inputs, driveline, names)
     bundle = train_bundle(cs, s.inputs, split, narx=narx, ragd=ragd, baselines=s.baselines, progress=progress,
                           provenance=prov, scaling=scaling, prior=prior, alone=s.alone, driveline=driveline,
                           form=form)
@@ -834,7 +841,8 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     forced = None if s.default == AUTO_DEFAULT else method_key(bundle.estimators, s.default)
     bundle.provenance[DEFAULT_KEY] = choose_default(bundle, several_points=len(sets) > 1,
                                                     holdout=s.holdout is not None, forced=forced)
-    bundle.provenance.update(map_check(sets, parts, s.inputs, names, driveline=driveline, form=form))  # leave one out
+    bundle.provenance.update(map_check(sets, parts, s.inputs, names, driveline=driveline, form=form,
+                                         lopo=lopo))  # leave one out
     from .uncertainty import UNCERTAINTY_KEY, calibrate_points
 
     bundle.provenance[UNCERTAINTY_KEY] = calibrate_points(bundle, sets, [p.val for p in parts])

@@ -696,6 +696,11 @@ def tdc_from_pressure(geom: EngineGeometry, first_index: int, step_deg: float, p
             for key in names:
                 val = res[key] if key == "loss_angle" else expected - res[key]
                 per[key][cyl].append(val)
+    found = [v for vals in per["thermodynamic"].values() for v in vals]
+    if found:  # windows centred near +-180 deg put the offsets beyond it: a whole turn back, every method alike
+        turn = float(np.median(found)) - _wrap_180(float(np.median(found)))
+        for key in names[:3]:
+            per[key] = {c: [v - turn for v in vals] for c, vals in per[key].items()}
     stats = {k: MethodStats(k, {c: np.asarray(v) for c, v in per[k].items()}) for k in names}
     return TdcResult(processing_offset_deg, stats["thermodynamic"], stats["symmetry_raw"], stats["symmetry"],
                      stats["loss_angle"], rejected, expected_offset_deg=expected)

@@ -156,8 +156,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
                    help="weight initialisation seed (default %(default)s)")
     p.add_argument("--prior", choices=_prior_choices(), default="auto",
                    help="what the network learns on: none (the network alone, the paper's model), lagged (a "
-                        "linear inverse with accelerations 2-90 deg earlier is fitted first and the network "
-                        "learns its residual; far better across operating points, docs/model.md) or auto "
+                        "regression on the accelerations 2-90 deg earlier, first order or, across three or more "
+                        "points where it pays, nonlinear in them, is fitted first and the network learns its "
+                        "residual; far better across operating points, docs/model.md) or auto "
                         "(both: the network on the lagged prior and the network alone, each a row; the default "
                         "model is chosen among them and the baselines, see --default); default %(default)s")
     p.add_argument("--default", choices=("auto", *_method_spellings()), default="auto", metavar="METHOD",

@@ -190,6 +190,22 @@ def test_an_index_half_a_turn_from_tdc(tmp_path, phi, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("phi", [179.8, -179.9])
+def test_motored_index_half_a_turn_from_tdc(tmp_path, phi, capsys):
+    """Motored cycles of an index about 180 deg from TDC: the windows centred there put the offsets
+    just beyond +-180 deg (+179.8 came out as -180.205); the answer and every method's row lie in
+    (-180, 180], a whole turn from before, and still within 0.1 deg of the truth."""
+    path = tmp_path / "half_m.mcap"
+    _record(path, phi, 1300.0, 0.0, FOUR_INDICATED, motored=True)
+    assert main(["tdc", str(path), "-q"]) == 0
+    out = capsys.readouterr().out
+    est = float(re.search(r"tdc_offset_deg = ([-+0-9.]+):", out).group(1))
+    assert -180.0 < est <= 180.0 and abs(est - phi) < 0.1, out
+    rows = re.findall(r"^  (?:thermodynamic loss angle|curve symmetry, heat-loss corrected)\s+([-+0-9.]+)", out, re.M)
+    assert len(rows) == 2 and all(-180.0 < float(v) <= 180.0 and abs(float(v) - est) < 0.05 for v in rows), out
+
+
+@pytest.mark.slow
 def test_no_estimate_no_plain_figure(tmp_path, capsys):
     """Too few cycles to estimate (one cylinder, three cycles) and no stated offset: every figure is flagged,
     no Pmax or IMEP is printed as a result, by `process` or by `info` of the processed file; `process`
