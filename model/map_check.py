@@ -361,6 +361,8 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
     ``firing_hz`` (at the two points), ``speeds_rpm`` (the two points' speeds), ``mode`` (a mode
     between them) and ``reason`` (words).
     """
+    from ..wording import span as span_text
+
     trained = [i for i, p in enumerate(parts) if len(p.train)]
     pts = [point_of(sets[i], parts[i].train) for i in trained]
     resp = [firing_response(sets[i], parts[i].train) for i in trained]
@@ -380,10 +382,11 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
         mode = turn >= MODE_TURN_DEG
         span = f"{si:.0f} and {sj:.0f} rpm" + ("" if li is None else f" at {li:g} Nm") if along == "speed" \
             else f"{li:g} and {lj:g} Nm at {si:.0f} rpm"
+        firing = span_text(min(fi, fj), max(fi, fj))  # one figure where both read the same (along the load)
         what = (f"the crank's response to the firing pulses turns by {turn:.0f} deg between {span} (firing "
-                f"{fi:.0f}-{fj:.0f} Hz): a driveline mode lies between them" if mode else
+                f"{firing} Hz): a driveline mode lies between them" if mode else
                 f"the response to the firing pulses changes {size:.2f}x in size and turns {turn:.0f} deg between "
-                f"{span} (firing {fi:.0f}-{fj:.0f} Hz): no mode between them")
+                f"{span} (firing {firing} Hz): no mode between them")
         out.append({"speed_rpm": speed, "load_nm": load, "between": [names[trained[m]], names[trained[n]]],
                     "along": along, "turn_deg": turn, "size_ratio": size, "firing_hz": [fi, fj], "mode": mode,
                     "distance_mid": distance(((si + sj) / 2.0, load), pts, a, b), "speeds_rpm": [si, sj],

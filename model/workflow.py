@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
-from ..wording import plural
+from ..wording import plural, span
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
 from .coupling import COUPLING_RATIO_MAX, CouplingFit
 from .driveline import DrivelineFit, firing_hz, identify_driveline
@@ -456,7 +456,7 @@ def driveline_text(record: dict[str, Any] | None) -> str | None:
     if record["used"]:
         return f"{found}; the prior regresses on the acceleration decoupled from it"
     text = (f"{found}; not used (it must explain the torque and its coupled mode lie near the trained firing "
-            f"frequencies, {lo:.0f}-{hi:.0f} Hz)")
+            f"frequencies, {span(lo, hi)} Hz)")
     nl = record.get("coupling")
     if nl is None:
         return text

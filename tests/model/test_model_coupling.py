@@ -205,3 +205,12 @@ def test_train_says_what_it_found_and_whether_it_decouples_it():
     assert line.endswith("not used (it must leave at most 70% of it)")
     rec["coupling"] = {"used": False, "reason": "no brake torque (test_point.load_nm) recorded"}
     assert driveline_text(rec).endswith("coupling not identified (no brake torque (test_point.load_nm) recorded)")
+
+
+def test_one_trained_speed_gives_one_firing_frequency():
+    """Recordings of one speed (two loads): the trained firing frequencies read ``50 Hz``, not ``50-50 Hz``."""
+    from crankpress.model.workflow import driveline_text
+
+    rec = {"hz": 14.6, "two_inertia_hz": 24.1, "zeta": 0.06, "inertia_ratio": 1.72, "residual_ratio": 0.15,
+           "trained_firing_hz": [50.02, 49.98], "used": False}
+    assert driveline_text(rec).endswith("trained firing frequencies, 50 Hz)")

@@ -185,6 +185,7 @@ def test_no_mode_where_the_reciprocating_torque_shares_the_firing_order(tmp_path
     (pair,) = doc["suggestions"]
     assert pair["along"] == "load" and not pair["mode"] and pair["turn_deg"] < 15
     assert pair["speed_rpm"] == 2200 and pair["load_nm"] == 22.5
+    assert "(firing 73 Hz): no mode between them" in pair["reason"]  # one figure at one speed, not "73-73 Hz"
 
 
 def test_the_distance_of_the_map_term_and_its_scales():
