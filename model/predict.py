@@ -195,6 +195,7 @@ class PredictionSummary:
     wide_band: int = 0  # cycles whose 2-sigma band of Pmax is wider than the limit (uncertainty.wide_cycles)
     misfires: int = 0  # cylinder cycles flagged MISFIRE (the crank kinematics' misfire check)
     flagged_inputs: int = 0  # cylinder cycles whose measured figures carry a CycleFlag of the processing
+    unmapped: int = 0  # cycles between the trained points whose band has no map term (:func:`unmapped_cycles`)
 
 
 def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
@@ -291,13 +292,63 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
 
         warn(f"{int(outside.sum())} of {plural(len(cs), 'cycle')} outside the model's validity range are written "
              "without an error bar: it is calibrated on the trained points and between them, not beyond")
+    unmapped = unmapped_cycles(bundle, key, cs, outside) if band is not None else np.zeros(len(cs), dtype=bool)
+    meta["prediction"]["band"]["unmapped_cycles"] = int(unmapped.sum())
+    if unmapped.any() and warn is not None:
+        warn(_unmapped_warning(bundle, key, model_path, int(unmapped.sum()), len(cs)))
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
         for topic, block in predicted_blocks(bundle, cs, key, pred=pred, band=band, flags=flags):
             if topic == PREDICTED_MERGED_TOPIC:
                 for mk in by_cycle.get(block.cycle, ()):
                     rec.write(mk, EVENTS_TOPIC)
             rec.write(block, topic)
-    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged)
+    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged,
+                             int(unmapped.sum()))
+
+
+#: How the warning of cycles between trained points without a map term (``write_predictions``' ``warn``) begins.
+UNMAPPED_WARNING = "the error bar holds no error between the trained points"
+
+
+def unmapped_cycles(bundle: Bundle, method: EstimatorKey, cs: CycleSet, outside: np.ndarray) -> np.ndarray:
+    """Which cycles of ``cs`` (a boolean per cycle) lie inside the model's validity range but at none of its
+    trained points, when the model has no map term (``provenance.map_uncertainty``; the map check writes it
+    from three trained points): their band is the trained points' cycle-to-cycle error alone, which holds no
+    bias between the points (docs/model.md, "The error bar"). At a trained point means the cycle's mean speed
+    within :data:`~crankpress.model.multi.SPEED_MARGIN` of the point's and the recording's load within the
+    load margin of :func:`~crankpress.model.multi.outside_range` of its (a load not known: the speed alone),
+    the margins of the validity range itself. A model of one point, or with a map term: none."""
+    from .multi import LOAD_MARGIN, LOAD_MARGIN_MIN_NM, SPEED_MARGIN, cycle_speed_rpm, recording_load_nm
+    from .uncertainty import MAP_KEY, sigma_of
+
+    none = np.zeros(len(cs), dtype=bool)
+    cal = sigma_of(bundle.provenance, label_of(method))
+    if bundle.provenance.get(MAP_KEY) is not None or cal is None or len(cal.get("points") or ()) < 2:
+        return none
+    points = cal["points"]
+    rpm, load = cycle_speed_rpm(cs), recording_load_nm(cs)
+    loads = [abs(float(p["load_nm"])) for p in points if p["load_nm"] is not None]
+    margin = max(LOAD_MARGIN * max(loads), LOAD_MARGIN_MIN_NM) if loads else 0.0
+    at = none.copy()
+    for p in points:
+        same_load = load is None or p["load_nm"] is None or abs(load - float(p["load_nm"])) <= margin
+        if same_load:
+            at |= np.abs(rpm - float(p["speed_rpm"])) <= SPEED_MARGIN * float(p["speed_rpm"])
+    return ~at & ~np.asarray(outside, dtype=bool)
+
+
+def _unmapped_warning(bundle: Bundle, method: EstimatorKey, model_path: str | Path, k: int, n: int) -> str:
+    """One line: how many cycles lie between the trained points with a band that has no map term, and what to do."""
+    from ..wording import plural
+    from .uncertainty import sigma_of
+
+    cal = sigma_of(bundle.provenance, label_of(method)) or {}
+    m = len(cal.get("points") or ())
+    return (f"{UNMAPPED_WARNING} on {k} of {plural(n, 'cycle')}, which lie between the model's {m} trained points, "
+            f"at none of them: with {m} points no error between them can be estimated (leave one point out needs 3), "
+            "so their band is the trained points' cycle-to-cycle error alone and can be far too narrow there; train "
+            f"on three or more points (`crankpress model-info --model {Path(model_path).name}` says where to measure "
+            "next)")
 
 
 def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None,

@@ -733,10 +733,10 @@ def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
 
 def _flagged_warning(f: Path) -> Callable[[str], None]:
     """``warn(reason)`` of :func:`crankpress.model.predict.write_predictions` for recording ``f``."""
-    from ..model.predict import IMPLAUSIBLE_KIND, WIDE_BAND_WARNING
+    from ..model.predict import IMPLAUSIBLE_KIND, UNMAPPED_WARNING, WIDE_BAND_WARNING
 
     def warn(r: str) -> None:
-        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith(WIDE_BAND_WARNING) else \
+        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith((WIDE_BAND_WARNING, UNMAPPED_WARNING)) else \
             "; those cycles are flagged (outside_validity markers on /events)"
         from ..wording import fit
 
@@ -781,7 +781,9 @@ def run_predict(args: argparse.Namespace) -> int:
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
                                                  (done.implausible, "implausible, written as NaN"),
                                                  (done.wide_band, f"with a 2-sigma band of Pmax wider than "
-                                                                  f"{args.max_band_pct:g} %")) if k]
+                                                                  f"{args.max_band_pct:g} %"),
+                                                 (done.unmapped, "between the trained points, their band without "
+                                                                 "the error there")) if k]
         flagged += [f"{plural(k, 'cylinder-cycle')} {what}" for k, what in (
             (done.misfires, "rated a misfire by the crank kinematics (flagged MISFIRE)"),
             (done.flagged_inputs, "whose measured figures are flagged (their CycleFlag carried)")) if k]
