@@ -359,7 +359,8 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
     by how much the response's size changes (``|ln(H_j / H_i)|``). Each suggestion has
     ``speed_rpm``, ``load_nm``, ``between`` (the two recordings), ``turn_deg``, ``size_ratio``,
     ``firing_hz`` (at the two points), ``speeds_rpm`` (the two points' speeds), ``mode`` (a mode
-    between them) and ``reason`` (words).
+    between them) and ``reason`` (words); ``held_out`` (the name) where a held-out recording lies at the
+    suggested point (its reason then says to train on it).
     """
     from ..wording import span as span_text
 
@@ -395,6 +396,16 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
         return not r["mode"], -float(r["turn_deg"]) if r["mode"] else -abs(math.log(float(r["size_ratio"])))
 
     out.sort(key=rank)
+    held = [i for i, p in enumerate(parts) if not len(p.train)]  # a held-out recording validates, never trains
+    for r in out:
+        for i in held:
+            hs, hl = point_of(sets[i], parts[i].val)
+            same_load = r["load_nm"] is None or hl is None or abs(float(r["load_nm"]) - hl) < SAME_LOAD_NM
+            if abs(hs - float(r["speed_rpm"])) < SAME_SPEED * hs and same_load:
+                r["held_out"] = names[i]  # measured already: the advice is to train on it
+                r["reason"] += (f"; the held-out recording {names[i]} lies there: train on it too (without "
+                                "--holdout-point)")
+                break
     return out
 
 

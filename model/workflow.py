@@ -185,9 +185,13 @@ class Split:
         return (f"{plural(n, 'usable cycle')}: {len(self.train)} training, {len(self.val)} validation, gap {gap}, "
                 f"{plural(len(self.test), 'unseen test cycle')}")
 
-    def departs(self, n: int) -> bool:
-        """Chosen for ``n`` cycles, and other than :data:`DEFAULT_SPLIT` (:data:`CHOSEN_NOTE` says why)."""
+    def departs(self, n: int, *, held_out: bool = False) -> bool:
+        """Chosen for ``n`` cycles, and other than :data:`DEFAULT_SPLIT` (:data:`CHOSEN_NOTE` says why);
+        ``held_out``: the split of a held-out recording, which trains on none of its cycles by design,
+        so only its validation cycles and gap are compared."""
         gap = n - len(self.train) - len(self.val) - len(self.test)
+        if held_out:
+            return self.chosen and (len(self.val), gap) != DEFAULT_SPLIT[1:]
         return self.chosen and (len(self.train), len(self.val), gap) != DEFAULT_SPLIT
 
 

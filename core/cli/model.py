@@ -380,7 +380,8 @@ def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> No
             gap = len(c) - len(part.train) - len(part.val) - len(part.test)
             counts = (len(c), len(part.train), len(part.val), gap, len(part.test))
             print(name.ljust(w) + "".join(f"  {v:>{len(h)}}" for v, h in zip(counts, heads, strict=True)))
-    if any(part.departs(len(c)) for c, part in zip(t.sets, t.parts, strict=True)):
+    pairs = enumerate(zip(t.sets, t.parts, strict=True))
+    if any(part.departs(len(c), held_out=i == t.holdout) for i, (c, part) in pairs):
         print(f"  {CHOSEN_NOTE}")
     notes = dict.fromkeys(note for note in map(pitch_note, t.sets) if note is not None)
     for note in notes:

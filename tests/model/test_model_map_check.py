@@ -145,6 +145,26 @@ def test_leave_one_point_out_against_a_refit_by_hand_and_the_suggestion_between_
     assert tail.strip() in shown  # the same table and suggestions for the stored model
 
 
+def test_a_suggestion_where_the_held_out_recording_lies_says_to_train_on_it(points, tmp_path):
+    """Trained at 1000 and 2000 rpm with 1500 rpm held out: the point to measure next, 1500 rpm, is the
+    held-out recording's (before, the advice was to measure it again); 1400 rpm held out is another point."""
+    from crankpress.model.multi import multi_split
+
+    record(SimTestBed(CFG, speed_rpm=1500, load_nm=10, cycles=CYCLES, seed=150), tmp_path / "r1500.mcap",
+           progress=False)
+    process_recording(tmp_path / "r1500.mcap", tmp_path / "p1500.mcap", calibration=calibrate_recording(
+        points / "coast.mcap"), progress=False)
+    for held, path, named in ((1500, tmp_path / "p1500.mcap", True), (1400, points / "p1400.mcap", False)):
+        sets = [load_cycles(points / "p1000.mcap"), load_cycles(points / "p2000.mcap"), load_cycles(path)]
+        names = ["p1000.mcap", "p2000.mcap", f"p{held}.mcap"]
+        ms = multi_split(sets, n_train=None, n_val=None, gap=None, block_cycles=10, holdout=2, names=names)
+        (s,) = map_check(sets, ms.parts, ("alpha", "omega"), names)[MAP_CHECK_KEY]["suggestions"]
+        assert s["speed_rpm"] == 1500
+        assert (s.get("held_out") == "p1500.mcap") is named
+        assert s["reason"].endswith("; the held-out recording p1500.mcap lies there: train on it too (without "
+                                    "--holdout-point)") is named
+
+
 def test_one_or_two_points_say_that_no_interpolation_error_can_be_estimated(points):
     sets = [load_cycles(points / f"p{rpm}.mcap") for rpm in (1400, 2000)]
     parts = [Split.choose(len(c)) for c in sets]

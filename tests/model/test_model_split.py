@@ -9,6 +9,7 @@ within `MAX_LINE_CHARS` and marks the best row on the validation cycles, not on 
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -61,6 +62,16 @@ def test_sixty_cycles_say_the_split_and_what_the_default_needs():
     long = Split.choose(400)  # the default itself: nothing to explain
     assert long.describe(400) == "400 usable cycles: 100 training, 40 validation, gap 10, 250 unseen test cycles"
     assert long.chosen and not long.departs(400)
+
+
+def test_a_held_out_recording_of_the_default_length_says_no_chosen_split():
+    """A held-out recording trains on none of its cycles by design (multi.multi_split gives it the chosen
+    split's validation cycles and gap): with 199 cycles its 0/40/10 is the default's validation and gap, not
+    a split chosen for too few cycles, which `train` said before (CHOSEN_NOTE under the table)."""
+    for n, departs in ((199, False), (100, True)):  # 100 cycles: a fifth and a twentieth, chosen
+        held = replace(Split.sequential(n, 0, *split_counts(n)[1:]), chosen=True)
+        assert len(held.train) == 0 and held.departs(n, held_out=True) is departs
+        assert held.departs(n)  # as a trained recording's split it departs from the default
 
 
 def test_one_cycle_is_too_few_in_the_singular():
