@@ -368,7 +368,7 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
     pts = [point_of(sets[i], parts[i].train) for i in trained]
     resp = [firing_response(sets[i], parts[i].train) for i in trained]
     a, b = scales(pts) if pts else (1.0, None)
-    out = []
+    out: list[dict[str, Any]] = []
     for m, n, along in _lines(pts):
         hi, hj = resp[m], resp[n]
         if not (np.isfinite(hi) and np.isfinite(hj)) or hi == 0:
