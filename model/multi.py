@@ -238,7 +238,8 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
     ``engine``: the engine description's metadata it was trained with; ``wheel``: the crank
     signal of the training recordings (:func:`wheel_of`; None when they do not say or differ);
     ``crank_frame``: whether their kinematics were calibrated and, uncalibrated, where the index lies
-    (:func:`crank_frame_of`; None when they do not say or differ).
+    (:func:`crank_frame_of`; None when they do not say or differ); ``cylinders``: the indicated cylinders
+    whose pressure the model learned (every training recording's, :func:`untrained_cylinders`).
     """
     speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
     loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
@@ -249,7 +250,58 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
             "load_nm": None if len(known) != len(loads) else [min(known), max(known)],
             "engine": engine.to_metadata(),
             "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None,
-            "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None}
+            "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None,
+            "cylinders": sorted({int(k) for c, p in zip(sets, train_parts, strict=True) if len(p)
+                                 for k in c.cylinders})}
+
+
+def trained_cylinders(provenance: dict[str, Any]) -> list[int] | None:
+    """The indicated cylinders a model learned the pressure of: its validity range's ``cylinders``, or, for a
+    model written before they were recorded there, its training recordings' ``indicated_cylinders`` (the
+    provenance ``recording_indicated_cylinders``, of one recording or of each); None when it says neither."""
+    v = provenance.get(VALIDITY_KEY)
+    if isinstance(v, dict) and v.get("cylinders") is not None:
+        return [int(c) for c in v["cylinders"]]
+    entries = provenance.get("recordings") or [provenance]
+    found = [e.get("recording_indicated_cylinders") for e in entries if isinstance(e, dict)
+             and e.get("role") != "holdout"]
+    lists = [f for f in found if isinstance(f, list)]
+    if not found or len(lists) != len(found):
+        return None
+    return sorted({int(c) for f in lists for c in f})
+
+
+def untrained_cylinders(provenance: dict[str, Any], cs: CycleSet) -> list[int]:
+    """The indicated cylinders of ``cs`` that the model never learned (not indicated in its training
+    recordings): its reconstruction of their cycles is what it learned for the merged trace there, no
+    figure it was trained or validated on (a model of cylinder 1 alone was 80-95 % off on the others of a
+    five-cylinder, docs/model.md). Empty when the model does not say (an older model, not checked)."""
+    trained = trained_cylinders(provenance)
+    if trained is None:
+        return []
+    return [int(c) for c in cs.cylinders if int(c) not in trained]
+
+
+#: The words of :func:`untrained_text` that name it (``predict``'s warning adds no marker tail to it).
+UNTRAINED_WARNING = "not indicated in the recordings the model was trained on"
+
+
+def untrained_text(provenance: dict[str, Any], cs: CycleSet, *, band: bool = True) -> str | None:
+    """One sentence on :func:`untrained_cylinders` (None when there are none); ``band``: say that their
+    reconstruction has no error bar (``predict``), else that the tables score them (``evaluate``)."""
+    missing = untrained_cylinders(provenance, cs)
+    if not missing:
+        return None
+    trained = trained_cylinders(provenance) or []
+
+    def cylinders(cs_: Sequence[int]) -> str:
+        return ("cylinder " if len(cs_) == 1 else "cylinders ") + ", ".join(map(str, cs_))
+
+    what = "and has no error bar" if band else "(the tables score them beside the trained ones)"
+    return (f"{cylinders(missing)} of the recording {'was' if len(missing) == 1 else 'were'} {UNTRAINED_WARNING} "
+            f"(it learned the pressure of {cylinders(trained)} only): its reconstruction of "
+            f"{'it' if len(missing) == 1 else 'them'} is no trained figure {what}; train on recordings that "
+            f"indicate {'it' if len(missing) == 1 else 'them'}")
 
 
 #: Difference of the index-to-TDC angle beyond which an uncalibrated crank signal's mark (or tooth)
@@ -439,6 +491,10 @@ def validity_of(bundle: Bundle) -> dict[str, Any] | None:
                                   and math.isfinite(frame["index_deg"])):
         raise ValueError(what.format(f"crank_frame = {frame!r}, expected an object such as {{\"calibrated\": "
                                      "false, \"index_deg\": 0.0}} or null"))
+    cyl = v.get("cylinders")
+    if cyl is not None and not (isinstance(cyl, list) and cyl and all(isinstance(c, int) and not isinstance(c, bool)
+                                                                        and c >= 1 for c in cyl)):
+        raise ValueError(what.format(f"cylinders = {cyl!r}, expected the trained cylinders, e.g. [1, 2, 3], or null"))
     wheel = v.get("wheel")
     if wheel is not None and (not isinstance(wheel, dict)
                               or not all(isinstance(x, (str, int)) for x in wheel.values())):

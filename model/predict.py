@@ -196,6 +196,7 @@ class PredictionSummary:
     misfires: int = 0  # cylinder cycles flagged MISFIRE (the crank kinematics' misfire check)
     flagged_inputs: int = 0  # cylinder cycles whose measured figures carry a CycleFlag of the processing
     unmapped: int = 0  # cycles between the trained points whose band has no map term (:func:`unmapped_cycles`)
+    untrained_cylinders: Sequence[int] = ()  # indicated cylinders the model never learned, written without a band
 
 
 def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
@@ -281,8 +282,15 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
         k = int(cs.cycles[i])
         by_cycle.setdefault(k, []).append(B.Marker(float(times[i]), IMPLAUSIBLE_KIND, text, PREDICTED_CYCLES_TOPIC,
                                                    {"cycle": str(k)}))
+    from .multi import untrained_cylinders, untrained_text
+
+    untrained = untrained_cylinders(bundle.provenance, cs)
+    meta["prediction"]["untrained_cylinders"] = untrained
+    if untrained and warn is not None:
+        warn(untrained_text(bundle.provenance, cs) or "")
+    blank_cols = np.isin(np.asarray(cs.cylinders, dtype=int), untrained)
     try:
-        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct, outside)
+        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct, outside, blank_cols)
     except ValueError as exc:  # a damaged calibration or map term: name the model file
         raise ValueError(f"{model_path}: {exc}") from None
     if wide.any() and warn is not None:
@@ -303,7 +311,7 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
                     rec.write(mk, EVENTS_TOPIC)
             rec.write(block, topic)
     return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged,
-                             int(unmapped.sum()))
+                             int(unmapped.sum()), untrained)
 
 
 #: How the warning of cycles between trained points without a map term (``write_predictions``' ``warn``) begins.
@@ -352,10 +360,13 @@ def _unmapped_warning(bundle: Bundle, method: EstimatorKey, model_path: str | Pa
 
 
 def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None,
-          outside: np.ndarray) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
+          outside: np.ndarray, untrained: np.ndarray | None = None
+          ) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
     """The error bar of ``method``'s reconstruction ``pred`` of ``cs``: its half widths (None without a
-    calibration; NaN on implausible cycles and on those ``outside`` the validity range, where validation
-    cycles say nothing of the error), which cycles are wider than the limit, and :func:`band_metadata`."""
+    calibration; NaN on implausible cycles, on those ``outside`` the validity range, where validation
+    cycles say nothing of the error, and in the ``untrained`` cylinder columns, a boolean per column:
+    cylinders the model never learned, :func:`~crankpress.model.multi.untrained_cylinders`), which cycles
+    are wider than the limit, and :func:`band_metadata`."""
     from .uncertainty import BAND_FIELDS, MAX_BAND_PCT, band_of, wide_cycles
 
     limit = MAX_BAND_PCT if max_band_pct is None else float(max_band_pct)
@@ -366,6 +377,8 @@ def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, 
     band = band_of(bundle, method, cs, m)
     if band is not None:
         blank = (bad | outside)[:, None]
+        if untrained is not None:
+            blank = blank | np.asarray(untrained, dtype=bool)[None, :]
         band = {f: np.where(blank, np.nan, v) for f, v in band.items()}
         wide = wide_cycles(band[BAND_FIELDS["pmax_pct"]], m.pmax_pred_bar, limit)
     else:

@@ -573,6 +573,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     scored = [scored_index(bundle, cs) for cs in sets]
     note_unchecked(bundle, args.model)
     flags = [warn_outside(bundle, cs, f.name) for f, cs in zip(args.files, sets, strict=True)]
+    from ..model.multi import untrained_text
+    from ..wording import fit
+
+    for f, cs in zip(args.files, sets, strict=True):
+        text = untrained_text(bundle.provenance, cs, band=False)
+        if text is not None:
+            print(fit(f"warning: {f.name}: {text}"), file=sys.stderr)
     per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
     print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
                        pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ",
@@ -734,10 +741,12 @@ def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
 
 def _flagged_warning(f: Path) -> Callable[[str], None]:
     """``warn(reason)`` of :func:`crankpress.model.predict.write_predictions` for recording ``f``."""
+    from ..model.multi import UNTRAINED_WARNING
     from ..model.predict import IMPLAUSIBLE_KIND, UNMAPPED_WARNING, WIDE_BAND_WARNING
 
     def warn(r: str) -> None:
-        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith((WIDE_BAND_WARNING, UNMAPPED_WARNING)) else \
+        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith((WIDE_BAND_WARNING, UNMAPPED_WARNING)) \
+            or UNTRAINED_WARNING in r else \
             "; those cycles are flagged (outside_validity markers on /events)"
         from ..wording import fit
 
@@ -785,6 +794,10 @@ def run_predict(args: argparse.Namespace) -> int:
                                                                   f"{args.max_band_pct:g} %"),
                                                  (done.unmapped, "between the trained points, their band without "
                                                                  "the error there")) if k]
+        if done.untrained_cylinders:
+            flagged.append(f"cylinders {', '.join(map(str, done.untrained_cylinders))} not trained, without a band"
+                           if len(done.untrained_cylinders) > 1 else
+                           f"cylinder {done.untrained_cylinders[0]} not trained, without a band")
         flagged += [f"{plural(k, 'cylinder-cycle')} {what}" for k, what in (
             (done.misfires, "rated a misfire by the crank kinematics (flagged MISFIRE)"),
             (done.flagged_inputs, "whose measured figures are flagged (their CycleFlag carried)")) if k]
