@@ -252,7 +252,48 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
             "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None,
             "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None,
             "cylinders": sorted({int(k) for c, p in zip(sets, train_parts, strict=True) if len(p)
-                                 for k in c.cylinders})}
+                                 for k in c.cylinders}),
+            "step_deg": float(sets[0].step_deg)}
+
+
+def trained_step_deg(bundle: Bundle) -> float | None:
+    """The angle step of the cycles a model was trained on, deg (its networks' delays and its baselines'
+    columns are in samples of it): its validity range's ``step_deg``, or, for a model written before it was
+    recorded there, its baselines' samples per cycle (the inverse models, the average cycle); None when it
+    says neither."""
+    v = bundle.provenance.get(VALIDITY_KEY) if isinstance(bundle.provenance, dict) else None
+    if isinstance(v, dict) and isinstance(v.get("step_deg"), (int, float)) and not isinstance(v["step_deg"], bool):
+        return float(v["step_deg"])
+    from ..conventions import CYCLE_DEG
+
+    for est in bundle.estimators.values():
+        for part in (est, getattr(est, "prior", None)):
+            spc = getattr(part, "samples_per_cycle", 0)
+            mean = getattr(part, "mean_cycle_bar", None)
+            n = int(spc) if isinstance(spc, int) and spc > 0 else (len(mean) if mean is not None else 0)
+            if n > 0:
+                return CYCLE_DEG / n
+    return None
+
+
+def grid_difference(bundle: Bundle, cs: CycleSet) -> str | None:
+    """Why the model cannot reconstruct ``cs``: its cycles on another angle grid than the model's
+    (:func:`trained_step_deg`), and what to do; None when they are on the model's grid or it does not say.
+    Every estimator of a model works on its training grid (a network's delays are samples: RAGD alone on a
+    recording processed with --step 3 was 47 % off in Pmax against 5.6 % on the 1 deg grid it was trained on)."""
+    from ..conventions import CYCLE_DEG
+    from ..process.dataset import pitch_note
+
+    trained = trained_step_deg(bundle)
+    if trained is None or abs(float(cs.step_deg) - trained) <= 1e-9 * trained:
+        return None
+    head = (f"the model works on cycles of {CYCLE_DEG / trained:.0f} samples ({trained:g} deg); this recording's "
+            f"have {CYCLE_DEG / float(cs.step_deg):.0f} ({float(cs.step_deg):g} deg)")
+    if pitch_note(cs) is not None:  # a tooth wheel's pitch: no --step gives the model's grid
+        return (f"{head}, its tooth wheel's pitch (a crank signal other than the model's, whatever --step it is "
+                "processed with): train a model on recordings of this crank wheel")
+    return (f"{head}, another angle grid step: process the recording with the model's step (`crankpress process "
+            f"--step {trained:g}`) or train a model on recordings of this step")
 
 
 def trained_cylinders(provenance: dict[str, Any]) -> list[int] | None:
@@ -491,6 +532,10 @@ def validity_of(bundle: Bundle) -> dict[str, Any] | None:
                                   and math.isfinite(frame["index_deg"])):
         raise ValueError(what.format(f"crank_frame = {frame!r}, expected an object such as {{\"calibrated\": "
                                      "false, \"index_deg\": 0.0}} or null"))
+    step = v.get("step_deg")
+    if step is not None and not (isinstance(step, (int, float)) and not isinstance(step, bool)
+                                 and math.isfinite(step) and step > 0):
+        raise ValueError(what.format(f"step_deg = {step!r}, expected the trained grid's angle step in deg, or null"))
     cyl = v.get("cylinders")
     if cyl is not None and not (isinstance(cyl, list) and cyl and all(isinstance(c, int) and not isinstance(c, bool)
                                                                         and c >= 1 for c in cyl)):

@@ -246,6 +246,10 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     cs = load_cycles(processed_path)
     if engine is not None:
         cs = cs.with_engine(*engine)
+    from .multi import grid_difference
+
+    if (grid := grid_difference(bundle, cs)) is not None:
+        raise ValueError(f"{model_path}, {processed_path}: {grid}")
     meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
     best_epoch = est.model.info.get("best_epoch") if isinstance(est, RagdEstimator) and est.model else None
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
@@ -441,6 +445,10 @@ def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], *, metada
     bundle = load_bundle(model_path)
     key = bundle.method(method, what=f"the model {model_path}")
     cs = cycle_set(derived_blocks, metadata=metadata, engine=engine)
+    from .multi import grid_difference
+
+    if (grid := grid_difference(bundle, cs)) is not None:
+        raise ValueError(f"{model_path}: {grid}")
     for r in outside_range(validity_of(bundle), cs)[1]:
         if warn is not None:
             warn(r)

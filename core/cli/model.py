@@ -566,9 +566,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     bundle = load_bundle(args.model)
     method = bundle.method(args.method, what=f"the model {args.model}")
     sets = []
+    from ..model.multi import grid_difference
+
     with bar(len(args.files), "reading", "recordings", quiet=args.quiet) as shown:
         for f in args.files:
             sets.append(cycles_with_engine(args, load_cycles(f)))
+            if (grid := grid_difference(bundle, sets[-1])) is not None:
+                raise ValueError(f"{args.model}, {f}: {grid}")
             shown.update(1)
     scored = [scored_index(bundle, cs) for cs in sets]
     note_unchecked(bundle, args.model)
