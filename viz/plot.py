@@ -169,6 +169,34 @@ def _split_flagged(values: np.ndarray, flagged: np.ndarray | None) -> tuple[np.n
     return np.where(flagged, np.nan, values), np.where(flagged, values, np.nan)
 
 
+#: Characters of a figure title that fit one line over the axes of :data:`FIGSIZE_IN` (the default
+#: title font); a longer title wraps at its commas, which constrained layout would otherwise meet by
+#: shrinking the axes to a third of the figure.
+TITLE_CHARS = 75
+#: Legend labels longer than this (the flagged crosses', the error bar's) take a column of their own width:
+#: the legend then has at most 3 columns, so that it fits over the axes (a legend wider than its axes makes
+#: constrained layout squeeze them).
+LONG_LABEL_CHARS = 20
+
+
+def _wrapped_title(ax: Axes, title: str) -> None:
+    """``ax.set_title(title)``, broken after commas into lines of at most :data:`TITLE_CHARS`."""
+    lines, line = [], ""
+    for part in title.split(", "):
+        if line and len(line) + 2 + len(part) > TITLE_CHARS:
+            lines.append(line + ",")
+            line = part
+        else:
+            line = f"{line}, {part}" if line else part
+    ax.set_title("\n".join([*lines, line]))
+
+
+def _legend_columns(ax: Axes, n: int) -> int:
+    """Columns of ``ax``'s legend of ``n`` lines: one per line up to 6, at most 3 with a long label."""
+    _, labels = ax.get_legend_handles_labels()
+    return min(n, 3 if any(len(t) > LONG_LABEL_CHARS for t in labels) else 6)
+
+
 def cycles_figure(cycles: np.ndarray, figures: Mapping[str, np.ndarray], cylinders: Sequence[int], *, title: str,
                   source: str = "", bands: Mapping[str, np.ndarray] | None = None, band_label: str = "",
                   flagged: np.ndarray | None = None) -> Figure:
@@ -196,8 +224,8 @@ def cycles_figure(cycles: np.ndarray, figures: Mapping[str, np.ndarray], cylinde
                                 alpha=0.2, lw=0, label=band_label if c == 0 and band_label else None)
         ax.set_ylabel(CYCLE_FIGURES[key], fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0].set_title(title)
-    axes[0].legend(fontsize=8, loc="best", ncol=min(len(cylinders), 6))
+    _wrapped_title(axes[0], title)
+    axes[0].legend(fontsize=8, loc="best", ncol=_legend_columns(axes[0], len(cylinders)))
     axes[-1].set_xlabel(f"engine cycle{f' ({source})' if source else ''}")
     return fig
 
@@ -213,7 +241,7 @@ def reconstruction_figure(theta_deg: np.ndarray, measured_bar: np.ndarray, recon
     top.set_xlim(float(np.min(theta_deg)), float(np.max(theta_deg)))
     top.set_xlabel(f"crank angle (deg, 0 = firing TDC of cylinder 1), cycle {shown_cycle}")
     top.set_ylabel("merged pressure (bar)")
-    top.set_title(title)
+    _wrapped_title(top, title)
     top.grid(alpha=0.3)
     top.legend(fontsize=8, loc="upper right")
     err = np.asarray(pmax_err_pct, dtype=np.float64)
@@ -252,7 +280,7 @@ def heat_release_figure(lines: Sequence[tuple[str, np.ndarray, np.ndarray, np.nd
     top.set_ylabel("heat release, net (J)")
     bottom.set_ylabel("heat release rate (J/deg)")
     bottom.set_xlabel(LOCAL_ANGLE_LABEL)
-    top.set_title(title)
+    _wrapped_title(top, title)
     top.legend(fontsize=8, loc="upper left")
     return fig
 

@@ -367,6 +367,28 @@ def test_a_prediction_without_a_band_has_no_band_label():
         "±2σ error bar (1 validation cycle)"
 
 
+@pytest.mark.parametrize("n_cyl", [3, 5, 6])
+def test_the_cycles_figure_of_five_or_six_cylinders_keeps_its_axes_wide(n_cyl):
+    """A prediction's cycles figure of a five- or six-cylinder engine with flagged cycles and its error bar,
+    under a long title: the legend (its long labels) and the title fit, so the axes keep the figure's width
+    (before, one legend row of six columns and the one-line title squeezed them to a third of it)."""
+    from crankpress.viz import plot as V
+
+    rng = np.random.default_rng(0)
+    cycles = np.arange(1, 200)
+    figures = {k: 15.0 + rng.normal(size=(len(cycles), n_cyl)) for k in V.CYCLE_FIGURES}
+    flagged = rng.random((len(cycles), n_cyl)) < 0.05
+    title = ("e5_mis_1400_20_p_pred.mcap: 1400 rpm, 20 Nm, 1/199 cycles outside the model's range, 199 cycles, "
+             "79 cylinder-cycles flagged (x)")
+    fig = V.cycles_figure(cycles, figures, list(range(1, n_cyl + 1)), title=title, source="reconstructed, RAGD",
+                          bands={k: np.full(v.shape, 0.3) for k, v in figures.items()},
+                          band_label="±2σ error bar (11 validation cycles)", flagged=flagged)
+    fig.canvas.draw()
+    for ax in fig.axes:
+        assert ax.get_position().width > 0.8  # of the figure
+    assert max(len(t) for t in fig.axes[0].get_title().splitlines()) <= V.TITLE_CHARS
+
+
 @pytest.mark.parametrize("what", ["cycles", "reconstruction", "pressure"])
 def test_a_prediction_outside_the_models_range_says_so_in_its_title(files, tmp_path, capsys, what):
     """The 3-cylinder model predicting the 4-cylinder engine: predict flags every cycle; the figures
