@@ -473,8 +473,9 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     bad = (rpm < lo * (1.0 - SPEED_MARGIN)) | (rpm > hi * (1.0 + SPEED_MARGIN))
     if bad.any():
         trained_rpm = f"speed {lo:.0f} rpm" if span(lo, hi) == f"{lo:.0f}" else f"speed range {span(lo, hi)} rpm"
+        verb = "lies" if int(bad.sum()) == 1 else "lie"
         reasons.append(f"{int(bad.sum())} of {len(cs)} cycles (mean speed {span(rpm[bad].min(), rpm[bad].max())} "
-                       f"rpm) lie outside the trained {trained_rpm}")
+                       f"rpm) {verb} outside the trained {trained_rpm}")
         flags |= bad
     load, known = recording_load_nm(cs), validity.get("load_nm")
     if load is not None and known:

@@ -351,11 +351,17 @@ def default_text(bundle: Bundle) -> str:
 
     doc = bundle.provenance.get(DEFAULT_KEY, {})
 
+    value, other = doc.get("value"), doc.get("runner_up_value")
+    digits = 3  # as many as tell the two apart (0.1637 % against 0.1642 %, not 0.164 % against 0.164 %)
+    while digits < 6 and isinstance(value, (int, float)) and isinstance(other, (int, float)) and value != other \
+            and f"{value:.{digits}g}" == f"{other:.{digits}g}":
+        digits += 1
+
     def score(v: Any) -> str:
-        return "-" if v is None else f"{v:.3g} %"
+        return "-" if v is None else f"{v:.{digits}g} %"
 
     against = "" if doc.get("runner_up") is None else \
-        f" against {score(doc.get('runner_up_value'))} of the next, {doc['runner_up']}"
+        f" against {score(other)} of the next, {doc['runner_up']}"
     return fit(f"default model (predict writes it): {doc.get('method')} ({score(doc.get('value'))} on the "
                f"validation cycles{against}): {doc.get('reason')}; choose another with --default METHOD, or "
                "write another with `crankpress predict --method METHOD`")

@@ -72,6 +72,12 @@ def test_a_model_of_one_speed_reads_it_once(tmp_path):
     flags, reasons = outside_range({"speed_rpm": [999.8, 1000.3]}, cs)
     assert flags.all() and len(reasons) == 1
     assert reasons[0] == f"{len(cs)} of {len(cs)} cycles (mean speed 700 rpm) lie outside the trained speed 1000 rpm"
+    from crankpress.model.multi import SPEED_MARGIN, cycle_speed_rpm
+
+    r = sorted(cycle_speed_rpm(cs).tolist())
+    assert r[0] < r[1]
+    flags, reasons = outside_range({"speed_rpm": [(r[0] + r[1]) / 2 / (1 - SPEED_MARGIN), 1000.0]}, cs)
+    assert flags.sum() == 1 and f"1 of {len(cs)} cycles (mean speed 700 rpm) lies outside" in reasons[0]  # singular
 
 
 @pytest.mark.parametrize("tdc, comment", [

@@ -170,3 +170,22 @@ def test_the_summary_line_names_the_best_row_and_the_default_model():
                                      "the default model RAGD: 6.21 %")
     assert best_text({**VALIDATION, K.RAGD: 0.1}) == "best on the validation cycles: RAGD (0.10 %), the default model"
     assert best_text(None).startswith("best row: not marked") and "retrain" in best_text(None)
+
+
+def test_the_default_line_tells_two_close_scores_apart():
+    """0.1637 % against 0.1642 % read "0.164 % against 0.164 %" (one recording of a five-cylinder, 50
+    epochs): the figures take the digits that tell them apart, three when those do."""
+    from types import SimpleNamespace
+
+    from crankpress.cli.model import default_text
+
+    def line(value, other):
+        doc = {"method": "RAGD", "value": value, "runner_up": "lagged inverse", "runner_up_value": other,
+               "reason": "the best on the validation cycles of all methods"}
+        return " ".join(default_text(SimpleNamespace(provenance={"default": doc})).split())
+
+    assert "RAGD (0.1637 % on the validation cycles against 0.1642 % of the next, lagged inverse)" in \
+        line(0.16372, 0.16417)
+    assert "RAGD (0.0468 % on the validation cycles against 0.0473 % of the next, RAGD)" not in line(0.0468, 0.0473)
+    assert "(0.0468 % on the validation cycles against 0.0473 % of the next" in line(0.0468, 0.0473)
+    assert "(0.2 % on the validation cycles against 0.2 % of the next" in line(0.2, 0.2)  # equal: as they are
