@@ -819,7 +819,17 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     if s.default != AUTO_DEFAULT:  # refused before the training, not after it
         planned = default_estimators(s.inputs, narx=narx, ragd=ragd, theta0_deg=0.0, step_deg=float(cs.step_deg),
                                      baselines=s.baselines, prior=prior, alone=s.alone)
-        method_key(planned, s.default, option="--default", what="this training")
+        try:
+            method_key(planned, s.default, option="--default", what="this training")
+        except ValueError as exc:  # say which option trains the one asked for
+            wanted = next((k for k in EstimatorKind if s.default in (k.cli, k.label)), None)
+            if wanted is EstimatorKind.RAGD_ALONE:
+                hint = ", or give --prior auto (it trains RAGD alone beside RAGD on its prior)"
+            elif wanted not in (None, EstimatorKind.RAGD, EstimatorKind.AVERAGE_CYCLE) and not s.baselines:
+                hint = ", or leave out --no-baselines (it trains the baselines)"
+            else:
+                hint = ""
+            raise ValueError(f"{exc}{hint}") from None
     if announce is not None:
         announce(out)
     driveline, form = None, None

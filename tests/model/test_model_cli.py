@@ -114,6 +114,13 @@ def test_train_default_forces_the_model_or_refuses_one_not_trained(trained, caps
                  "--default", "ragd_alone"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "--default ragd_alone: this training has no such estimator; it has ragd, teacher_forced" in err
+    assert err.endswith("name one of them, or give --prior auto (it trains RAGD alone beside RAGD on its prior)")
+    assert not (trained / "refused.json").exists()
+    # a baseline asked for with --no-baselines: the option that trains it
+    assert main(["train", str(trained / "p.mcap"), "-o", str(trained / "refused"), *opts, "--no-baselines",
+                 "--default", "physical_inverse"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert err.endswith("name one of them, or leave out --no-baselines (it trains the baselines)")
     assert not (trained / "refused.json").exists()
 
 
