@@ -361,13 +361,16 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
     by how much the response's size changes (``|ln(H_j / H_i)|``). Each suggestion has
     ``speed_rpm``, ``load_nm``, ``between`` (the two recordings), ``turn_deg``, ``size_ratio``,
     ``firing_hz`` (at the two points), ``speeds_rpm`` (the two points' speeds), ``mode`` (a mode
-    between them) and ``reason`` (words).
+    between them) and ``reason`` (words); ``held_out`` (the name) where a held-out recording lies at the
+    suggested point (its reason then says to train on it).
     """
+    from ..wording import span as span_text
+
     trained = [i for i, p in enumerate(parts) if len(p.train)]
     pts = [point_of(sets[i], parts[i].train) for i in trained]
     resp = [firing_response(sets[i], parts[i].train) for i in trained]
     a, b = scales(pts) if pts else (1.0, None)
-    out = []
+    out: list[dict[str, Any]] = []
     for m, n, along in _lines(pts):
         hi, hj = resp[m], resp[n]
         if not (np.isfinite(hi) and np.isfinite(hj)) or hi == 0:
@@ -382,10 +385,11 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
         mode = turn >= MODE_TURN_DEG
         span = f"{si:.0f} and {sj:.0f} rpm" + ("" if li is None else f" at {li:g} Nm") if along == "speed" \
             else f"{li:g} and {lj:g} Nm at {si:.0f} rpm"
+        firing = span_text(min(fi, fj), max(fi, fj))  # one figure where both read the same (along the load)
         what = (f"the crank's response to the firing pulses turns by {turn:.0f} deg between {span} (firing "
-                f"{fi:.0f}-{fj:.0f} Hz): a driveline mode lies between them" if mode else
+                f"{firing} Hz): a driveline mode lies between them" if mode else
                 f"the response to the firing pulses changes {size:.2f}x in size and turns {turn:.0f} deg between "
-                f"{span} (firing {fi:.0f}-{fj:.0f} Hz): no mode between them")
+                f"{span} (firing {firing} Hz): no mode between them")
         out.append({"speed_rpm": speed, "load_nm": load, "between": [names[trained[m]], names[trained[n]]],
                     "along": along, "turn_deg": turn, "size_ratio": size, "firing_hz": [fi, fj], "mode": mode,
                     "distance_mid": distance(((si + sj) / 2.0, load), pts, a, b), "speeds_rpm": [si, sj],
@@ -394,6 +398,16 @@ def suggestions(sets: Sequence[CycleSet], parts: Sequence[Any], names: Sequence[
         return not r["mode"], -float(r["turn_deg"]) if r["mode"] else -abs(math.log(float(r["size_ratio"])))
 
     out.sort(key=rank)
+    held = [i for i, p in enumerate(parts) if not len(p.train)]  # a held-out recording validates, never trains
+    for r in out:
+        for i in held:
+            hs, hl = point_of(sets[i], parts[i].val)
+            same_load = r["load_nm"] is None or hl is None or abs(float(r["load_nm"]) - hl) < SAME_LOAD_NM
+            if abs(hs - float(r["speed_rpm"])) < SAME_SPEED * hs and same_load:
+                r["held_out"] = names[i]  # measured already: the advice is to train on it
+                r["reason"] += (f"; the held-out recording {names[i]} lies there: train on it too (without "
+                                "--holdout-point)")
+                break
     return out
 
 

@@ -238,7 +238,8 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
     ``engine``: the engine description's metadata it was trained with; ``wheel``: the crank
     signal of the training recordings (:func:`wheel_of`; None when they do not say or differ);
     ``crank_frame``: whether their kinematics were calibrated and, uncalibrated, where the index lies
-    (:func:`crank_frame_of`; None when they do not say or differ).
+    (:func:`crank_frame_of`; None when they do not say or differ); ``cylinders``: the indicated cylinders
+    whose pressure the model learned (every training recording's, :func:`untrained_cylinders`).
     """
     speeds = np.concatenate([cycle_speed_rpm(c)[p] for c, p in zip(sets, train_parts, strict=True) if len(p)])
     loads = [recording_load_nm(c) for c, p in zip(sets, train_parts, strict=True) if len(p)]
@@ -249,7 +250,99 @@ def validity_range(sets: Sequence[CycleSet], train_parts: Sequence[np.ndarray],
             "load_nm": None if len(known) != len(loads) else [min(known), max(known)],
             "engine": engine.to_metadata(),
             "wheel": wheels[0] if all(w == wheels[0] for w in wheels) else None,
-            "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None}
+            "crank_frame": frames[0] if all(_same_frame(f, frames[0]) for f in frames) else None,
+            "cylinders": sorted({int(k) for c, p in zip(sets, train_parts, strict=True) if len(p)
+                                 for k in c.cylinders}),
+            "step_deg": float(sets[0].step_deg)}
+
+
+def trained_step_deg(bundle: Bundle) -> float | None:
+    """The angle step of the cycles a model was trained on, deg (its networks' delays and its baselines'
+    columns are in samples of it): its validity range's ``step_deg``, or, for a model written before it was
+    recorded there, its baselines' samples per cycle (the inverse models, the average cycle); None when it
+    says neither."""
+    v = bundle.provenance.get(VALIDITY_KEY) if isinstance(bundle.provenance, dict) else None
+    if isinstance(v, dict) and isinstance(v.get("step_deg"), (int, float)) and not isinstance(v["step_deg"], bool):
+        return float(v["step_deg"])
+    from ..conventions import CYCLE_DEG
+
+    for est in bundle.estimators.values():
+        for part in (est, getattr(est, "prior", None)):
+            spc = getattr(part, "samples_per_cycle", 0)
+            mean = getattr(part, "mean_cycle_bar", None)
+            n = int(spc) if isinstance(spc, int) and spc > 0 else (len(mean) if mean is not None else 0)
+            if n > 0:
+                return CYCLE_DEG / n
+    return None
+
+
+def grid_difference(bundle: Bundle, cs: CycleSet) -> str | None:
+    """Why the model cannot reconstruct ``cs``: its cycles on another angle grid than the model's
+    (:func:`trained_step_deg`), and what to do; None when they are on the model's grid or it does not say.
+    Every estimator of a model works on its training grid (a network's delays are samples: RAGD alone on a
+    recording processed with --step 3 was 47 % off in Pmax against 5.6 % on the 1 deg grid it was trained on)."""
+    from ..conventions import CYCLE_DEG
+    from ..process.dataset import pitch_note
+
+    trained = trained_step_deg(bundle)
+    if trained is None or abs(float(cs.step_deg) - trained) <= 1e-9 * trained:
+        return None
+    head = (f"the model works on cycles of {CYCLE_DEG / trained:.0f} samples ({trained:g} deg); this recording's "
+            f"have {CYCLE_DEG / float(cs.step_deg):.0f} ({float(cs.step_deg):g} deg)")
+    if pitch_note(cs) is not None:  # a tooth wheel's pitch: no --step gives the model's grid
+        return (f"{head}, its tooth wheel's pitch (a crank signal other than the model's, whatever --step it is "
+                "processed with): train a model on recordings of this crank wheel")
+    return (f"{head}, another angle grid step: process the recording with the model's step (`crankpress process "
+            f"--step {trained:g}`) or train a model on recordings of this step")
+
+
+def trained_cylinders(provenance: dict[str, Any]) -> list[int] | None:
+    """The indicated cylinders a model learned the pressure of: its validity range's ``cylinders``, or, for a
+    model written before they were recorded there, its training recordings' ``indicated_cylinders`` (the
+    provenance ``recording_indicated_cylinders``, of one recording or of each); None when it says neither."""
+    v = provenance.get(VALIDITY_KEY)
+    if isinstance(v, dict) and v.get("cylinders") is not None:
+        return [int(c) for c in v["cylinders"]]
+    entries = provenance.get("recordings") or [provenance]
+    found = [e.get("recording_indicated_cylinders") for e in entries if isinstance(e, dict)
+             and e.get("role") != "holdout"]
+    lists = [f for f in found if isinstance(f, list)]
+    if not found or len(lists) != len(found):
+        return None
+    return sorted({int(c) for f in lists for c in f})
+
+
+def untrained_cylinders(provenance: dict[str, Any], cs: CycleSet) -> list[int]:
+    """The indicated cylinders of ``cs`` that the model never learned (not indicated in its training
+    recordings): its reconstruction of their cycles is what it learned for the merged trace there, no
+    figure it was trained or validated on (a model of cylinder 1 alone was 80-95 % off on the others of a
+    five-cylinder, docs/model.md). Empty when the model does not say (an older model, not checked)."""
+    trained = trained_cylinders(provenance)
+    if trained is None:
+        return []
+    return [int(c) for c in cs.cylinders if int(c) not in trained]
+
+
+#: The words of :func:`untrained_text` that name it (``predict``'s warning adds no marker tail to it).
+UNTRAINED_WARNING = "not indicated in the recordings the model was trained on"
+
+
+def untrained_text(provenance: dict[str, Any], cs: CycleSet, *, band: bool = True) -> str | None:
+    """One sentence on :func:`untrained_cylinders` (None when there are none); ``band``: say that their
+    reconstruction has no error bar (``predict``), else that the tables score them (``evaluate``)."""
+    missing = untrained_cylinders(provenance, cs)
+    if not missing:
+        return None
+    trained = trained_cylinders(provenance) or []
+
+    def cylinders(cs_: Sequence[int]) -> str:
+        return ("cylinder " if len(cs_) == 1 else "cylinders ") + ", ".join(map(str, cs_))
+
+    what = "and has no error bar" if band else "(the tables score them beside the trained ones)"
+    return (f"{cylinders(missing)} of the recording {'was' if len(missing) == 1 else 'were'} {UNTRAINED_WARNING} "
+            f"(it learned the pressure of {cylinders(trained)} only): its reconstruction of "
+            f"{'it' if len(missing) == 1 else 'them'} is no trained figure {what}; train on recordings that "
+            f"indicate {'it' if len(missing) == 1 else 'them'}")
 
 
 #: Difference of the index-to-TDC angle beyond which an uncalibrated crank signal's mark (or tooth)
@@ -380,8 +473,9 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
     bad = (rpm < lo * (1.0 - SPEED_MARGIN)) | (rpm > hi * (1.0 + SPEED_MARGIN))
     if bad.any():
         trained_rpm = f"speed {lo:.0f} rpm" if span(lo, hi) == f"{lo:.0f}" else f"speed range {span(lo, hi)} rpm"
+        verb = "lies" if int(bad.sum()) == 1 else "lie"
         reasons.append(f"{int(bad.sum())} of {len(cs)} cycles (mean speed {span(rpm[bad].min(), rpm[bad].max())} "
-                       f"rpm) lie outside the trained {trained_rpm}")
+                       f"rpm) {verb} outside the trained {trained_rpm}")
         flags |= bad
     load, known = recording_load_nm(cs), validity.get("load_nm")
     if load is not None and known:
@@ -439,6 +533,14 @@ def validity_of(bundle: Bundle) -> dict[str, Any] | None:
                                   and math.isfinite(frame["index_deg"])):
         raise ValueError(what.format(f"crank_frame = {frame!r}, expected an object such as {{\"calibrated\": "
                                      "false, \"index_deg\": 0.0}} or null"))
+    step = v.get("step_deg")
+    if step is not None and not (isinstance(step, (int, float)) and not isinstance(step, bool)
+                                 and math.isfinite(step) and step > 0):
+        raise ValueError(what.format(f"step_deg = {step!r}, expected the trained grid's angle step in deg, or null"))
+    cyl = v.get("cylinders")
+    if cyl is not None and not (isinstance(cyl, list) and cyl and all(isinstance(c, int) and not isinstance(c, bool)
+                                                                        and c >= 1 for c in cyl)):
+        raise ValueError(what.format(f"cylinders = {cyl!r}, expected the trained cylinders, e.g. [1, 2, 3], or null"))
     wheel = v.get("wheel")
     if wheel is not None and (not isinstance(wheel, dict)
                               or not all(isinstance(x, (str, int)) for x in wheel.values())):

@@ -195,6 +195,8 @@ class PredictionSummary:
     wide_band: int = 0  # cycles whose 2-sigma band of Pmax is wider than the limit (uncertainty.wide_cycles)
     misfires: int = 0  # cylinder cycles flagged MISFIRE (the crank kinematics' misfire check)
     flagged_inputs: int = 0  # cylinder cycles whose measured figures carry a CycleFlag of the processing
+    unmapped: int = 0  # cycles between the trained points whose band has no map term (:func:`unmapped_cycles`)
+    untrained_cylinders: Sequence[int] = ()  # indicated cylinders the model never learned, written without a band
 
 
 def write_predictions(model_path: str | Path, processed_path: str | Path, out_path: str | Path, *,
@@ -244,6 +246,10 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
     cs = load_cycles(processed_path)
     if engine is not None:
         cs = cs.with_engine(*engine)
+    from .multi import grid_difference
+
+    if (grid := grid_difference(bundle, cs)) is not None:
+        raise ValueError(f"{model_path}, {processed_path}: {grid}")
     meta = {k: v for k, v in cs.metadata.items() if k in ("source", "engine", "test_point", "provenance")}
     best_epoch = est.model.info.get("best_epoch") if isinstance(est, RagdEstimator) and est.model else None
     meta["prediction"] = {"model": Path(model_path).name, "recording": Path(processed_path).name,
@@ -280,8 +286,15 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
         k = int(cs.cycles[i])
         by_cycle.setdefault(k, []).append(B.Marker(float(times[i]), IMPLAUSIBLE_KIND, text, PREDICTED_CYCLES_TOPIC,
                                                    {"cycle": str(k)}))
+    from .multi import untrained_cylinders, untrained_text
+
+    untrained = untrained_cylinders(bundle.provenance, cs)
+    meta["prediction"]["untrained_cylinders"] = untrained
+    if untrained and warn is not None:
+        warn(untrained_text(bundle.provenance, cs) or "")
+    blank_cols = np.isin(np.asarray(cs.cylinders, dtype=int), untrained)
     try:
-        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct, outside)
+        band, wide, meta["prediction"]["band"] = _band(bundle, key, cs, pred, max_band_pct, outside, blank_cols)
     except ValueError as exc:  # a damaged calibration or map term: name the model file
         raise ValueError(f"{model_path}: {exc}") from None
     if wide.any() and warn is not None:
@@ -291,20 +304,73 @@ def write_predictions(model_path: str | Path, processed_path: str | Path, out_pa
 
         warn(f"{int(outside.sum())} of {plural(len(cs), 'cycle')} outside the model's validity range are written "
              "without an error bar: it is calibrated on the trained points and between them, not beyond")
+    unmapped = unmapped_cycles(bundle, key, cs, outside) if band is not None else np.zeros(len(cs), dtype=bool)
+    meta["prediction"]["band"]["unmapped_cycles"] = int(unmapped.sum())
+    if unmapped.any() and warn is not None:
+        warn(_unmapped_warning(bundle, key, model_path, int(unmapped.sum()), len(cs)))
     with Recorder(out_path, meta, overwrite=overwrite, inputs=(model_path, processed_path)) as rec:
         for topic, block in predicted_blocks(bundle, cs, key, pred=pred, band=band, flags=flags):
             if topic == PREDICTED_MERGED_TOPIC:
                 for mk in by_cycle.get(block.cycle, ()):
                     rec.write(mk, EVENTS_TOPIC)
             rec.write(block, topic)
-    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged)
+    return PredictionSummary(len(cs), len(markers), int(bad.sum()), int(wide.sum()), n_misfires, n_flagged,
+                             int(unmapped.sum()), untrained)
+
+
+#: How the warning of cycles between trained points without a map term (``write_predictions``' ``warn``) begins.
+UNMAPPED_WARNING = "the error bar holds no error between the trained points"
+
+
+def unmapped_cycles(bundle: Bundle, method: EstimatorKey, cs: CycleSet, outside: np.ndarray) -> np.ndarray:
+    """Which cycles of ``cs`` (a boolean per cycle) lie inside the model's validity range but at none of its
+    trained points, when the model has no map term (``provenance.map_uncertainty``; the map check writes it
+    from three trained points): their band is the trained points' cycle-to-cycle error alone, which holds no
+    bias between the points (docs/model.md, "The error bar"). At a trained point means the cycle's mean speed
+    within :data:`~crankpress.model.multi.SPEED_MARGIN` of the point's and the recording's load within the
+    load margin of :func:`~crankpress.model.multi.outside_range` of its (a load not known: the speed alone),
+    the margins of the validity range itself. A model of one point, or with a map term: none."""
+    from .multi import LOAD_MARGIN, LOAD_MARGIN_MIN_NM, SPEED_MARGIN, cycle_speed_rpm, recording_load_nm
+    from .uncertainty import MAP_KEY, sigma_of
+
+    none = np.zeros(len(cs), dtype=bool)
+    cal = sigma_of(bundle.provenance, label_of(method))
+    if bundle.provenance.get(MAP_KEY) is not None or cal is None or len(cal.get("points") or ()) < 2:
+        return none
+    points = cal["points"]
+    rpm, load = cycle_speed_rpm(cs), recording_load_nm(cs)
+    loads = [abs(float(p["load_nm"])) for p in points if p["load_nm"] is not None]
+    margin = max(LOAD_MARGIN * max(loads), LOAD_MARGIN_MIN_NM) if loads else 0.0
+    at = none.copy()
+    for p in points:
+        same_load = load is None or p["load_nm"] is None or abs(load - float(p["load_nm"])) <= margin
+        if same_load:
+            at |= np.abs(rpm - float(p["speed_rpm"])) <= SPEED_MARGIN * float(p["speed_rpm"])
+    return ~at & ~np.asarray(outside, dtype=bool)
+
+
+def _unmapped_warning(bundle: Bundle, method: EstimatorKey, model_path: str | Path, k: int, n: int) -> str:
+    """One line: how many cycles lie between the trained points with a band that has no map term, and what to do."""
+    from ..wording import plural
+    from .uncertainty import sigma_of
+
+    cal = sigma_of(bundle.provenance, label_of(method)) or {}
+    m = len(cal.get("points") or ())
+    return (f"{UNMAPPED_WARNING} on {k} of {plural(n, 'cycle')}, which lie between the model's {m} trained points, "
+            f"at none of them: with {m} points no error between them can be estimated (leave one point out needs 3), "
+            "so their band is the trained points' cycle-to-cycle error alone and can be far too narrow there; train "
+            f"on three or more points (`crankpress model-info --model {Path(model_path).name}` says where to measure "
+            "next)")
 
 
 def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, max_band_pct: float | None,
-          outside: np.ndarray) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
+          outside: np.ndarray, untrained: np.ndarray | None = None
+          ) -> tuple[dict[str, np.ndarray] | None, np.ndarray, dict[str, Any]]:
     """The error bar of ``method``'s reconstruction ``pred`` of ``cs``: its half widths (None without a
-    calibration; NaN on implausible cycles and on those ``outside`` the validity range, where validation
-    cycles say nothing of the error), which cycles are wider than the limit, and :func:`band_metadata`."""
+    calibration; NaN on implausible cycles, on those ``outside`` the validity range, where validation
+    cycles say nothing of the error, and in the ``untrained`` cylinder columns, a boolean per column:
+    cylinders the model never learned, :func:`~crankpress.model.multi.untrained_cylinders`), which cycles
+    are wider than the limit, and :func:`band_metadata`."""
     from .uncertainty import BAND_FIELDS, MAX_BAND_PCT, band_of, wide_cycles
 
     limit = MAX_BAND_PCT if max_band_pct is None else float(max_band_pct)
@@ -315,6 +381,8 @@ def _band(bundle: Bundle, method: EstimatorKey, cs: CycleSet, pred: np.ndarray, 
     band = band_of(bundle, method, cs, m)
     if band is not None:
         blank = (bad | outside)[:, None]
+        if untrained is not None:
+            blank = blank | np.asarray(untrained, dtype=bool)[None, :]
         band = {f: np.where(blank, np.nan, v) for f, v in band.items()}
         wide = wide_cycles(band[BAND_FIELDS["pmax_pct"]], m.pmax_pred_bar, limit)
     else:
@@ -377,6 +445,10 @@ def reconstruct(model_path: str | Path, derived_blocks: Iterable[Any], *, metada
     bundle = load_bundle(model_path)
     key = bundle.method(method, what=f"the model {model_path}")
     cs = cycle_set(derived_blocks, metadata=metadata, engine=engine)
+    from .multi import grid_difference
+
+    if (grid := grid_difference(bundle, cs)) is not None:
+        raise ValueError(f"{model_path}: {grid}")
     for r in outside_range(validity_of(bundle), cs)[1]:
         if warn is not None:
             warn(r)

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
-from ..wording import plural
+from ..wording import plural, span
 from .baselines import AverageCycle, InverseModel, LaggedInverse, PhysicalInverse, TeacherForced
 from .coupling import COUPLING_RATIO_MAX, CouplingFit
 from .driveline import DrivelineFit, firing_hz, identify_driveline
@@ -185,9 +185,13 @@ class Split:
         return (f"{plural(n, 'usable cycle')}: {len(self.train)} training, {len(self.val)} validation, gap {gap}, "
                 f"{plural(len(self.test), 'unseen test cycle')}")
 
-    def departs(self, n: int) -> bool:
-        """Chosen for ``n`` cycles, and other than :data:`DEFAULT_SPLIT` (:data:`CHOSEN_NOTE` says why)."""
+    def departs(self, n: int, *, held_out: bool = False) -> bool:
+        """Chosen for ``n`` cycles, and other than :data:`DEFAULT_SPLIT` (:data:`CHOSEN_NOTE` says why);
+        ``held_out``: the split of a held-out recording, which trains on none of its cycles by design,
+        so only its validation cycles and gap are compared."""
         gap = n - len(self.train) - len(self.val) - len(self.test)
+        if held_out:
+            return self.chosen and (len(self.val), gap) != DEFAULT_SPLIT[1:]
         return self.chosen and (len(self.train), len(self.val), gap) != DEFAULT_SPLIT
 
 
@@ -463,7 +467,7 @@ def driveline_text(record: dict[str, Any] | None) -> str | None:
     if record["used"]:
         return f"{found}; the prior regresses on the acceleration decoupled from it"
     text = (f"{found}; not used (it must explain the torque and its coupled mode lie near the trained firing "
-            f"frequencies, {lo:.0f}-{hi:.0f} Hz)")
+            f"frequencies, {span(lo, hi)} Hz)")
     nl = record.get("coupling")
     if nl is None:
         return text
@@ -822,7 +826,17 @@ def train_recordings(recordings: Iterable[str | Path | CycleSet], settings: Trai
     if s.default != AUTO_DEFAULT:  # refused before the training, not after it
         planned = default_estimators(s.inputs, narx=narx, ragd=ragd, theta0_deg=0.0, step_deg=float(cs.step_deg),
                                      baselines=s.baselines, prior=prior, alone=s.alone)
-        method_key(planned, s.default, option="--default", what="this training")
+        try:
+            method_key(planned, s.default, option="--default", what="this training")
+        except ValueError as exc:  # say which option trains the one asked for
+            wanted = next((k for k in EstimatorKind if s.default in (k.cli, k.label)), None)
+            if wanted is EstimatorKind.RAGD_ALONE:
+                hint = ", or give --prior auto (it trains RAGD alone beside RAGD on its prior)"
+            elif wanted not in (None, EstimatorKind.RAGD, EstimatorKind.AVERAGE_CYCLE) and not s.baselines:
+                hint = ", or leave out --no-baselines (it trains the baselines)"
+            else:
+                hint = ""
+            raise ValueError(f"{exc}{hint}") from None
     if announce is not None:
         announce(out)
     driveline, form, lopo = None, None, None

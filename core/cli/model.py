@@ -352,11 +352,17 @@ def default_text(bundle: Bundle) -> str:
 
     doc = bundle.provenance.get(DEFAULT_KEY, {})
 
+    value, other = doc.get("value"), doc.get("runner_up_value")
+    digits = 3  # as many as tell the two apart (0.1637 % against 0.1642 %, not 0.164 % against 0.164 %)
+    while digits < 6 and isinstance(value, (int, float)) and isinstance(other, (int, float)) and value != other \
+            and f"{value:.{digits}g}" == f"{other:.{digits}g}":
+        digits += 1
+
     def score(v: Any) -> str:
-        return "-" if v is None else f"{v:.3g} %"
+        return "-" if v is None else f"{v:.{digits}g} %"
 
     against = "" if doc.get("runner_up") is None else \
-        f" against {score(doc.get('runner_up_value'))} of the next, {doc['runner_up']}"
+        f" against {score(other)} of the next, {doc['runner_up']}"
     return fit(f"default model (predict writes it): {doc.get('method')} ({score(doc.get('value'))} on the "
                f"validation cycles{against}): {doc.get('reason')}; choose another with --default METHOD, or "
                "write another with `crankpress predict --method METHOD`")
@@ -381,7 +387,8 @@ def print_split(files: Sequence[Path], t: Training, inputs: Sequence[str]) -> No
             gap = len(c) - len(part.train) - len(part.val) - len(part.test)
             counts = (len(c), len(part.train), len(part.val), gap, len(part.test))
             print(name.ljust(w) + "".join(f"  {v:>{len(h)}}" for v, h in zip(counts, heads, strict=True)))
-    if any(part.departs(len(c)) for c, part in zip(t.sets, t.parts, strict=True)):
+    pairs = enumerate(zip(t.sets, t.parts, strict=True))
+    if any(part.departs(len(c), held_out=i == t.holdout) for i, (c, part) in pairs):
         print(f"  {CHOSEN_NOTE}")
     notes = dict.fromkeys(note for note in map(pitch_note, t.sets) if note is not None)
     for note in notes:
@@ -566,13 +573,24 @@ def run_evaluate(args: argparse.Namespace) -> int:
     bundle = load_bundle(args.model)
     method = bundle.method(args.method, what=f"the model {args.model}")
     sets = []
+    from ..model.multi import grid_difference
+
     with bar(len(args.files), "reading", "recordings", quiet=args.quiet) as shown:
         for f in args.files:
             sets.append(cycles_with_engine(args, load_cycles(f)))
+            if (grid := grid_difference(bundle, sets[-1])) is not None:
+                raise ValueError(f"{args.model}, {f}: {grid}")
             shown.update(1)
     scored = [scored_index(bundle, cs) for cs in sets]
     note_unchecked(bundle, args.model)
     flags = [warn_outside(bundle, cs, f.name) for f, cs in zip(args.files, sets, strict=True)]
+    from ..model.multi import untrained_text
+    from ..wording import fit
+
+    for f, cs in zip(args.files, sets, strict=True):
+        text = untrained_text(bundle.provenance, cs, band=False)
+        if text is not None:
+            print(fit(f"warning: {f.name}: {text}"), file=sys.stderr)
     per_point, pooled = evaluate_points(bundle, sets, [i for i, _ in scored])
     print_point_tables(list(args.files), sets, [len(i) for i, _ in scored], [w for _, w in scored], per_point,
                        pooled, "markdown" if args.markdown else "text", head=f"{args.model.name} on ",
@@ -734,10 +752,12 @@ def predict_outputs(files: Sequence[Path], output: Path | None) -> list[Path]:
 
 def _flagged_warning(f: Path) -> Callable[[str], None]:
     """``warn(reason)`` of :func:`crankpress.model.predict.write_predictions` for recording ``f``."""
-    from ..model.predict import IMPLAUSIBLE_KIND, WIDE_BAND_WARNING
+    from ..model.multi import UNTRAINED_WARNING
+    from ..model.predict import IMPLAUSIBLE_KIND, UNMAPPED_WARNING, WIDE_BAND_WARNING
 
     def warn(r: str) -> None:
-        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith(WIDE_BAND_WARNING) else \
+        tail = "" if IMPLAUSIBLE_KIND in r or r.startswith((WIDE_BAND_WARNING, UNMAPPED_WARNING)) \
+            or UNTRAINED_WARNING in r else \
             "; those cycles are flagged (outside_validity markers on /events)"
         from ..wording import fit
 
@@ -782,7 +802,13 @@ def run_predict(args: argparse.Namespace) -> int:
         flagged = [f"{k} {what}" for k, what in ((done.outside_validity, "outside the model's validity range"),
                                                  (done.implausible, "implausible, written as NaN"),
                                                  (done.wide_band, f"with a 2-sigma band of Pmax wider than "
-                                                                  f"{args.max_band_pct:g} %")) if k]
+                                                                  f"{args.max_band_pct:g} %"),
+                                                 (done.unmapped, "between the trained points, their band without "
+                                                                 "the error there")) if k]
+        if done.untrained_cylinders:
+            flagged.append(f"cylinders {', '.join(map(str, done.untrained_cylinders))} not trained, without a band"
+                           if len(done.untrained_cylinders) > 1 else
+                           f"cylinder {done.untrained_cylinders[0]} not trained, without a band")
         flagged += [f"{plural(k, 'cylinder-cycle')} {what}" for k, what in (
             (done.misfires, "rated a misfire by the crank kinematics (flagged MISFIRE)"),
             (done.flagged_inputs, "whose measured figures are flagged (their CycleFlag carried)")) if k]

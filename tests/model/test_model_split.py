@@ -9,6 +9,7 @@ within `MAX_LINE_CHARS` and marks the best row on the validation cycles, not on 
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -61,6 +62,16 @@ def test_sixty_cycles_say_the_split_and_what_the_default_needs():
     long = Split.choose(400)  # the default itself: nothing to explain
     assert long.describe(400) == "400 usable cycles: 100 training, 40 validation, gap 10, 250 unseen test cycles"
     assert long.chosen and not long.departs(400)
+
+
+def test_a_held_out_recording_of_the_default_length_says_no_chosen_split():
+    """A held-out recording trains on none of its cycles by design (multi.multi_split gives it the chosen
+    split's validation cycles and gap): with 199 cycles its 0/40/10 is the default's validation and gap, not
+    a split chosen for too few cycles, which `train` said before (CHOSEN_NOTE under the table)."""
+    for n, departs in ((199, False), (100, True)):  # 100 cycles: a fifth and a twentieth, chosen
+        held = replace(Split.sequential(n, 0, *split_counts(n)[1:]), chosen=True)
+        assert len(held.train) == 0 and held.departs(n, held_out=True) is departs
+        assert held.departs(n)  # as a trained recording's split it departs from the default
 
 
 def test_one_cycle_is_too_few_in_the_singular():
@@ -159,3 +170,22 @@ def test_the_summary_line_names_the_best_row_and_the_default_model():
                                      "the default model RAGD: 6.21 %")
     assert best_text({**VALIDATION, K.RAGD: 0.1}) == "best on the validation cycles: RAGD (0.10 %), the default model"
     assert best_text(None).startswith("best row: not marked") and "retrain" in best_text(None)
+
+
+def test_the_default_line_tells_two_close_scores_apart():
+    """0.1637 % against 0.1642 % read "0.164 % against 0.164 %" (one recording of a five-cylinder, 50
+    epochs): the figures take the digits that tell them apart, three when those do."""
+    from types import SimpleNamespace
+
+    from crankpress.cli.model import default_text
+
+    def line(value, other):
+        doc = {"method": "RAGD", "value": value, "runner_up": "lagged inverse", "runner_up_value": other,
+               "reason": "the best on the validation cycles of all methods"}
+        return " ".join(default_text(SimpleNamespace(provenance={"default": doc})).split())
+
+    assert "RAGD (0.1637 % on the validation cycles against 0.1642 % of the next, lagged inverse)" in \
+        line(0.16372, 0.16417)
+    assert "RAGD (0.0468 % on the validation cycles against 0.0473 % of the next, RAGD)" not in line(0.0468, 0.0473)
+    assert "(0.0468 % on the validation cycles against 0.0473 % of the next" in line(0.0468, 0.0473)
+    assert "(0.2 % on the validation cycles against 0.2 % of the next" in line(0.2, 0.2)  # equal: as they are
