@@ -1,7 +1,10 @@
 """Revolution indexing: which degree mark is which, counted from the 1-ppr edge.
 
 Every revolution (from one 1-ppr edge to the next) must hold exactly ``ppr`` fine-track
-edges, with no interval far off its neighbours. Mark 0 is the first fine edge after the
+edges, with no interval far off its neighbours: every interval between two of its marks,
+the first against the previous revolution's last mark and the last against the next
+revolution's mark 0, so that an edge displaced at either end of a revolution (marks 0 and
+``ppr - 1``) is caught as one in its middle is. Mark 0 is the first fine edge after the
 1-ppr edge, or the one just before it when that lies within :data:`INDEX_MARK_FRACTION`
 of the local pitch: an index that coincides with a degree mark (a Z pulse aligned to A)
 then keeps its mark 0 whichever way timing jitter orders the two edges. A revolution that does not is flagged
@@ -104,6 +107,9 @@ class RevolutionState:
     next_index: int = 0
     rev_channel: str = "rev"
     deg_channel: str = "deg"
+    #: The last fine edge of the last revolution cut (0 or 1 of them): the left neighbour of the next
+    #: revolution's first interval, whichever step its edges arrive in.
+    last_mark_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -119,14 +125,15 @@ def _mark_zero(deg, lo, s, fraction):
 
 @numba.njit(cache=True, nogil=True)
 def _index_revolutions(rev, deg, ppr, glitch_ratio, fraction, start, end, n_marks, code, glitch_k, glitch_x,
-                       mark_ticks):
+                       mark_ticks, prev_tick, has_prev):
     """Cut ``deg`` edges into the revolutions between consecutive ``rev`` edges.
 
     Fills row ``i`` of the outputs for every revolution whose end edge is followed by a
     fine edge (as the oracle in tests/helpers/oracles_process.py); mark 0 of each revolution by
     :func:`_mark_zero`: ``code`` 0 valid, 1 wrong count, 2 non-increasing, 3 glitch
-    (``glitch_k`` the mark, ``glitch_x`` its ratio). Returns (revolutions, rev edges
-    consumed, deg edges consumed).
+    (``glitch_k`` the mark, ``glitch_x`` its ratio). ``prev_tick`` (when ``has_prev``): the
+    fine edge before ``deg[0]``, the left neighbour of the first revolution's first interval.
+    Returns (revolutions, rev edges consumed, deg edges consumed).
     """
     n_rev, n_deg = rev.shape[0], deg.shape[0]
     ir, idg, n = 0, 0, 0
@@ -147,9 +154,12 @@ def _index_revolutions(rev, deg, ppr, glitch_ratio, fraction, start, end, n_mark
             if not ok:
                 code[n] = 2
             else:
-                for k in range(1, m - 2):  # interval k = marks[k] -> marks[k + 1]
+                before = deg[lo - 1] if lo > 0 else prev_tick  # the previous revolution's last mark
+                k0 = 0 if (lo > 0 or has_prev) and deg[lo] > before else 1
+                for k in range(k0, m - 1):  # interval k = marks[k] -> marks[k + 1]; marks[m] = the next mark 0
                     iv = deg[lo + k + 1] - deg[lo + k]
-                    nb = deg[lo + k] - deg[lo + k - 1] + (deg[lo + k + 2] - deg[lo + k + 1])
+                    left = deg[lo + k] - (deg[lo + k - 1] if k > 0 else before)
+                    nb = left + (deg[lo + k + 2] - deg[lo + k + 1])
                     x = iv / (0.5 * nb)
                     if x > glitch_ratio or x < 1.0 / glitch_ratio:
                         code[n], glitch_k[n], glitch_x[n] = 3, k, x
@@ -202,8 +212,10 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
     start, end, n_marks = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
     code, glitch_k, glitch_x = np.empty(cap, np.int64), np.zeros(cap, np.int64), np.zeros(cap)
     mark_ticks = np.full((cap, ppr), -1, dtype=np.int64)
+    last = state.last_mark_ticks
     n, used_rev, used_deg = _index_revolutions(rev, deg, ppr, GLITCH_RATIO, INDEX_MARK_FRACTION, start, end,
-                                               n_marks, code, glitch_k, glitch_x, mark_ticks)
+                                               n_marks, code, glitch_k, glitch_x, mark_ticks,
+                                               int(last[0]) if last.shape[0] else 0, bool(last.shape[0]))
     index = np.arange(state.next_index, state.next_index + n, dtype=np.int64)
     code = code[:n]
     reasons = tuple((int(index[i]), _reason(int(code[i]), int(n_marks[i]), ppr, int(glitch_k[i]), float(glitch_x[i])))
@@ -215,7 +227,8 @@ def revolutions_step(state: RevolutionState, edges: EdgeTimes) -> tuple[Revoluti
         if lead.shape[0] >= MIN_PARTIAL_MARKS:
             out = _join(_partial(lead, ppr, -1, int(lead[0]), int(rev[0]), ppr - lead.shape[0]), out)
     new = evolve(state, rev_ticks=rev[used_rev:].copy(), deg_ticks=deg[used_deg:].copy(),
-                 next_index=state.next_index + n)
+                 next_index=state.next_index + n,
+                 last_mark_ticks=deg[used_deg - 1:used_deg].copy() if used_deg else state.last_mark_ticks)
     return new, out
 
 

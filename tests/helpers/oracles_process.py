@@ -363,18 +363,22 @@ def cycle_metrics_reference(cc, geometry: EngineGeometry, config: MetricsConfig 
                         float(mfb[2] - mfb[0]), cls, ratio)
 
 
-def _check(marks: np.ndarray, start: int, end: int, ppr: int) -> str:
-    """Reason a revolution's marks are unusable, or '' if they are fine."""
+def _check(marks: np.ndarray, ppr: int, before: int | None, after: int) -> str:
+    """Reason a revolution's marks are unusable, or '' if they are fine: ``before`` the fine edge
+    before its mark 0 (None: none seen), ``after`` the next revolution's mark 0; every interval
+    between two marks is compared with the mean of its two neighbours, the first's left one
+    ending at ``before`` (when it is earlier than mark 0), the last's right one at ``after``."""
     if marks.shape[0] != ppr:
         return f"{marks.shape[0]} marks instead of {ppr}"
     intervals = np.diff(marks)
     if np.any(intervals <= 0):
         return "non-increasing edge times"
-    ratio = intervals[1:-1] / (0.5 * (intervals[:-2] + intervals[2:]))
-    bad = np.nonzero((ratio > GLITCH_RATIO) | (ratio < 1.0 / GLITCH_RATIO))[0]
-    if bad.size:
-        k = int(bad[0]) + 1
-        return f"counter glitch: interval mark {k}->{k + 1} is {ratio[k - 1]:.2f}x its neighbours"
+    first = 0 if before is not None and marks[0] > before else 1
+    ext = np.diff(np.concatenate([[before if first == 0 else marks[0]], marks, [after]]))  # ext[k + 1]: interval k
+    for k in range(first, ppr - 1):
+        ratio = ext[k + 1] / (0.5 * (ext[k] + ext[k + 2]))
+        if ratio > GLITCH_RATIO or ratio < 1.0 / GLITCH_RATIO:
+            return f"counter glitch: interval mark {k}->{k + 1} is {ratio:.2f}x its neighbours"
     return ""
 
 
@@ -393,13 +397,16 @@ def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tupl
     rev, deg = pending_edges(state, edges)
     ppr = state.ppr
     rows = []
+    last = int(state.last_mark_ticks[0]) if state.last_mark_ticks.shape[0] else None
     while rev.shape[0] >= 2 and deg.shape[0] and deg[-1] >= rev[1]:
         start, end = int(rev[0]), int(rev[1])
         lo = _mark_zero_reference(deg, start)
         hi = max(lo, lo + _mark_zero_reference(deg[lo:], end))
         marks = deg[lo:hi]
-        reason = _check(marks, start, end, ppr)
+        before = int(deg[lo - 1]) if lo > 0 else last
+        reason = _check(marks, ppr, before, int(deg[hi]))
         rows.append((start, end, marks if not reason else None, marks.shape[0], reason))
+        last = int(deg[hi - 1]) if hi > 0 else last
         rev, deg = rev[1:], deg[hi:]
     n = len(rows)
     mark_ticks = np.full((n, ppr), -1, dtype=np.int64)
@@ -416,7 +423,8 @@ def revolutions_step_reference(state: RevolutionState, edges: EdgeTimes) -> tupl
         n_marks=np.array([r[3] for r in rows], dtype=np.int64),
         reasons=tuple((int(index[i]), r[4]) for i, r in enumerate(rows) if r[4]),
     )
-    new = evolve(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n)
+    new = evolve(state, rev_ticks=rev.copy(), deg_ticks=deg.copy(), next_index=state.next_index + n,
+                 last_mark_ticks=np.array([last], np.int64) if last is not None else state.last_mark_ticks)
     return new, out
 
 

@@ -15,7 +15,7 @@ from helpers.oracles_process import (
 
 from crankpress.acquire.sim.testbed import SimTestBed
 from crankpress.process.cycle_store import _column_mean
-from crankpress.process.edges import EdgeState, edges_step
+from crankpress.process.edges import EdgeState, EdgeTimes, edges_step
 from crankpress.process.pegging import _peg_kernel
 from crankpress.process.pressure import (
     PressureConfig,
@@ -146,6 +146,57 @@ def test_revolution_kernel_matches_reference_with_glitches():
     np.testing.assert_array_equal(ra.deg_ticks, rb.deg_ticks)
     np.testing.assert_array_equal(ra.rev_ticks, rb.rev_ticks)
     assert n_rev >= 70 and len(reasons) >= 2
+
+
+def _displaced_at(marks: tuple[int, ...], shift_ticks: int, ppr: int = 360) -> tuple[list, np.ndarray]:
+    """The edge times of a 1200 rpm encoder of 12 revolutions whose fine edge at each of ``marks``
+    (revolution 3 + k, a mark number) lies ``shift_ticks`` late (negative: early), in pieces of both
+    trains as the counters deliver them; and the truth of which revolutions hold a displaced edge."""
+    n = 12 * ppr + 5
+    pitch = 80e6 / (20.0 * ppr)  # ticks per mark at 20 rev/s
+    deg = np.round(10000.0 + np.arange(n) * pitch * (1.0 + 0.002 * np.sin(np.arange(n) / 40.0))).astype(np.int64)
+    rev = deg[::ppr][:12] - int(0.3 * pitch)  # the index a third of a pitch before mark 0
+    bad = np.zeros(12, bool)
+    for k, mark in enumerate(marks):
+        deg[(3 + k) * ppr + mark] += shift_ticks
+        bad[3 + k] = True
+    pieces, n_rev = [], 0
+    for lo in range(0, n, 97):  # odd lengths: revolutions cut across pieces
+        ticks = deg[lo:lo + 97]
+        r = rev[(rev >= (deg[lo - 1] if lo else 0)) & (rev < ticks[-1])]
+        if r.size:
+            pieces.append(EdgeTimes("rev", n_rev, r.copy(), 80e6))
+            n_rev += r.size
+        pieces.append(EdgeTimes("deg", lo, ticks.copy(), 80e6))
+    return pieces, bad
+
+
+@pytest.mark.parametrize("shift", [4000, -4000, -6000])
+def test_a_displaced_edge_at_either_end_of_a_revolution_is_a_glitch(shift):
+    """An edge displaced at mark 0, 1, ppr - 2 or ppr - 1 flags its revolution as one in the middle does:
+    the first interval is compared with the previous revolution's last, the last with the next mark 0
+    (before, intervals 0 and ppr - 2 went unchecked: 13 of the 15 glitches of a 20 s recording passed).
+    4000 ticks is 0.36 of a pitch, past the threshold's 0.29 at every place (an edge moved half a pitch
+    late beside the index, 0.3 of a pitch before mark 0, changes the revolutions' mark counts). The same
+    revolutions whatever pieces the edges come in, and the same as the reference."""
+    pieces, bad = _displaced_at((0, 1, 358, 359, 180, 0, 359), shift)
+    for step in (1, 3, len(pieces)):  # the pieces one by one, three at a time, all at once
+        ra, rb = RevolutionState(), RevolutionState()
+        valid: dict[int, bool] = {}
+        for i in range(0, len(pieces), step):
+            group = pieces[i:i + step]
+            for ch in ("rev", "deg"):
+                part = [p for p in group if p.channel == ch]
+                if not part:
+                    continue
+                e = EdgeTimes(ch, part[0].first_edge, np.concatenate([p.ticks for p in part]), 80e6)
+                ra, got = revolutions_step(ra, e)
+                rb, ref = revolutions_step_reference(rb, e)
+                for f in ("index", "mark_ticks", "valid", "n_marks"):
+                    np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+                assert got.reasons == ref.reasons
+                valid.update(zip(got.index.tolist(), got.valid.tolist()))
+        assert [r for r in range(11) if not valid[r]] == [r for r in range(11) if bad[r]], (shift, step, valid)
 
 
 def test_peg_kernel_local_angles():
