@@ -31,7 +31,7 @@ from .edges import EdgeTimes
 from .state import evolve
 
 #: An interval further than this factor from the mean of its two neighbours is a glitch
-#: (an edge displaced by more than about a quarter of a mark pitch).
+#: (an edge displaced by more than 0.29 of a mark pitch: (1 + d) / (1 - d / 2) = 1.5).
 GLITCH_RATIO = 1.5
 #: A fine edge this fraction of the local pitch (or less) before the 1-ppr edge is mark 0
 #: of the revolution the 1-ppr edge starts (the index coincides with that mark).
