@@ -78,6 +78,11 @@ from .sources import Option, Source, SourceError
 #: (``where`` is its place in the mapping, e.g. ``"counters.deg"``); see :func:`build_blocks`.
 ChannelReader = Callable[[str, dict], tuple[np.ndarray, dict, "float | None"]]
 
+#: The property a :data:`ChannelReader` sets to the time of a sampled channel's first sample, s,
+#: when the file says it (a TDMS channel's ``wf_start_offset``): :func:`build_blocks` puts the
+#: analogue channels' common start at t = 0 and a sampled signal's edges at their own start from it.
+START_S = "crankpress_start_s"
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -587,6 +592,19 @@ def _prop(table, props, key, default):
     return default
 
 
+def _common_start(starts: list, fs: float, origin: str) -> float:
+    """The start (s) the analogue channels ``starts`` (``[(role, start s)]``) share, within half a
+    sample; channels that start apart are refused: one row of the blocks is one instant."""
+    (r0, s0), far = starts[0], [(r, s) for r, s in starts[1:] if abs(s - starts[0][1]) > 0.5 / fs]
+    if far:
+        r1, s1 = far[0]
+        raise SourceError(f"{origin}: analog.channels.{r0} starts at {s0:.9g} s, analog.channels.{r1} at {s1:.9g} s "
+                          f"(the file's start times of the channels), {abs(s1 - s0) * fs:.4g} samples apart: the "
+                          "analogue channels must start together; export them over the same time (one task, or "
+                          "the same start trigger)")
+    return float(s0)
+
+
 def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, origin: str = "file",
                  notes: list | None = None, rates_exact: bool = True,
                  analog_span_s: tuple[float, float] | None = None,
@@ -651,10 +669,12 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
         for a, b in _splits(tr.t_s, block_s):
             out.append(CounterBlock(tr.role, tr.kind, tr.timebase_hz, tr.bits, a, tr.ticks[a:b].copy(),
                                     float(tr.t_s[a])))
+    t_zero = None  # the file's time of t = 0: the analogue channels' common start, else the first sampled one's
     if m.analog_channels:
-        chans, cols, fs_found = [], [], []
+        chans, cols, fs_found, starts = [], [], [], []
         for role, t in m.analog_channels.items():
             v, props, fs = read(f"analog.channels.{role}", t)
+            starts.append((role, float(props.get(START_S, 0.0))))
             chan, v = analog_column(role, t, props, v, origin)
             span = PressureSpan()
             add_pressure_samples(span, chan, v)
@@ -678,6 +698,7 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
                               "same time")
         analog_fs = float(fs)
         analog_span_s = (0.0, cols[0].shape[0] / analog_fs)
+        t_zero = _common_start(starts, analog_fs, origin)
     check_spans({f"counters.{tr.role}": tr.t_s for tr in trains}, analog_span_s, origin,
                 lambda: f"{clock() if clock is not None else 'the analogue sample rate'} and the counters' "
                         "timebase_hz")
@@ -698,6 +719,11 @@ def build_blocks(m: ImportMap, read: ChannelReader, *, block_s: float = 0.1, ori
             raise SourceError(f"{origin}: sampled.{name}: no sample rate (sample_rate_hz, "
                               "wf_increment or a time column)")
         edges, glitches, width_us = _sampled_edges(origin, name, t, v, fs)
+        start = float(props.get(START_S, 0.0))
+        if t_zero is None:
+            t_zero = start
+        if start != t_zero:  # started apart from the analogue channels: its edges at its own start
+            edges, glitches = edges + (start - t_zero), glitches + (start - t_zero)
         kind = t.get("kind", "teeth")
         topic = f"/raw/{'teeth' if kind == 'teeth' else 'encoder'}/{name}"
         out.extend(Marker(float(g), "glitch", f"sampled.{name}: transitions narrower than {width_us:g} us dropped",

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .import_map import (
+    START_S,
     TIME_UNITS,
     UNIFORM_STEP_TOL,
     ImportMap,
@@ -384,7 +385,8 @@ class MdfSource(MappedFileSource):
 
     def _rate(self, where: str, w: _Where, n: int) -> float | None:
         """The channel's sample rate from its time master (None: no master); also checks that
-        every sampled channel starts at the same time and rate as the first one."""
+        the analogue channels start at the same time and rate (a sampled signal may start apart:
+        its edges are placed at its own start, :data:`~crankpress.acquire.import_map.START_S`)."""
         t, name, sync, unit = self.file.master(w.group)
         if sync == _SYNC_ANGLE:
             raise SourceError(f"{self.path}: channel {w} ({where}) lies on the angle master {name!r} (sync type "
@@ -406,10 +408,12 @@ class MdfSource(MappedFileSource):
         t0 = float(t[0])
         self._starts[where] = (t0, fs)
         for w0, (t00, fs0) in self._starts.items():
+            if not (where.startswith("analog.") and w0.startswith("analog.")):
+                continue
             if abs(t0 - t00) > 0.5 / max(fs, fs0):
                 raise SourceError(f"{self.path}: channel {w} ({where}) starts at {t0:.9g} s, {w0} at {t00:.9g} s: "
-                                  "the sampled channels must start together; export them over the same time")
-            if where.startswith("analog.") and w0.startswith("analog.") and fs != fs0:
+                                  "the analogue channels must start together; export them over the same time")
+            if fs != fs0:
                 raise SourceError(f"{self.path}: channel {w} ({where}) is sampled at {fs:.9g} Hz, {w0} at {fs0:.9g} "
                                   "Hz: the analogue channels share one rate; export them at the same rate")
         return fs
@@ -442,6 +446,8 @@ class MdfSource(MappedFileSource):
             fs = self._rate(where, w, values.shape[0])
         if values.size == 0:
             raise SourceError(f"{self.path}: mapped channel {w} ({where}) is empty; map a channel that holds samples")
+        if where in self._starts:
+            props[START_S] = self._starts[where][0]
         return values, props, fs
 
     def _scaling_metadata(self) -> dict:

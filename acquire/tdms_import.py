@@ -6,7 +6,8 @@ holds which role: counter ticks of the 1 ppr and 360 ppr trains (or of a crank t
 or float samples of the cylinder-pressure, manifold-pressure and cam channels, sampled
 pulse or tooth signals. Scalings and sample rates come from the mapping, else from the
 TDMS channel properties: the DAQmx scale chain (``NI_Scale[n]_*``, applied by npTDMS),
-``volts_per_code`` ..., ``unit_string``, ``wf_increment``.
+``volts_per_code`` ..., ``unit_string``, ``wf_increment``; ``wf_start_offset`` places a
+channel's first sample on the time axis (channels in groups started apart).
 
 DAQmx scaling of an analogue channel (unless the mapping gives a scaling of its own):
 raw int16 codes under a chain of linear scales are recorded as codes with the chain folded
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from .import_map import (
+    START_S,
     ImportMap,
     MappedFileSource,
     build_blocks,
@@ -152,6 +154,12 @@ class TdmsSource(MappedFileSource):
             props["scaling"] = plan["scaling"]
         inc = props.get("wf_increment")
         fs = 1.0 / float(inc) if inc else None
+        start = props.get("wf_start_offset", 0.0)
+        try:
+            props[START_S] = float(start)
+        except (TypeError, ValueError):
+            raise SourceError(f"{self.path}: {g_name!r}/{c_name!r} ({where}): its wf_start_offset property is "
+                              f"{start!r}, not a number of seconds; correct or delete the property") from None
         return values, props, fs
 
     def _plan(self, where: str, table: dict, ch: Any) -> dict:

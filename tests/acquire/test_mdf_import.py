@@ -13,7 +13,7 @@ nptdms = pytest.importorskip("nptdms")
 
 from asammdf import MDF, Signal  # noqa: E402
 from helpers.mdf import write_mf4  # noqa: E402
-from helpers.tdms import MAP, _write_tdms  # noqa: E402
+from helpers.tdms import MAP, PICKUP_MAP, _write_tdms, check_started_apart, pickup_and_pressure  # noqa: E402
 from helpers.teeth import FS, tooth_signal  # noqa: E402
 
 from crankpress.acquire.angle_import import AngleSource  # noqa: E402
@@ -491,3 +491,47 @@ def test_asammdf_is_imported_only_when_an_mdf_file_is_read():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["('.mf4',", "'.mdf')", "False"]
+
+
+def _pickup_mf4(path, run, *, late_s, fs, offsets=None):
+    """:func:`pickup_and_pressure`'s pickup in group 'Crank' on a time master from 3.5 s (a logger's
+    clock), the pressure codes (a linear conversion to volts) in group 'Indicating' from ``late_s``
+    after it on their own master (``offsets``: per cylinder, one group each)."""
+    volts, codes, chans, _ = run
+    n0 = int(round(late_s * fs))
+    t = 3.5 + np.arange(volts.size) / fs
+    m = MDF(version="4.10")
+    m.append([Signal(volts, t, name="VR [V]", unit="V")], acq_name="Crank")
+    sigs = [Signal(np.ascontiguousarray(codes[n0:, j]), t[n0:] + (0.0 if offsets is None else offsets[j]),
+                   name=f"Cyl {j + 1}", unit="V", conversion={"a": ch.volts_per_code, "b": ch.volts_offset})
+            for j, ch in enumerate(chans)]
+    if offsets is None:
+        m.append(sigs, acq_name="Indicating", common_timebase=True)
+    else:
+        for s in sigs:
+            m.append([s], acq_name="Indicating")
+    m.save(path, overwrite=True)
+    m.close()
+    mp = path.with_suffix(".toml")
+    mp.write_text(PICKUP_MAP)
+    return path, mp
+
+
+def test_a_pickup_on_a_master_that_starts_before_the_pressure_is_placed_by_it(tmp_path):
+    """The pickup's group starts 12 ms before the pressure's (two time masters): once refused
+    ("the sampled channels must start together"), now t = 0 is the pressure's first sample and
+    the edges lie 12 ms before it, as for the TDMS file with wf_start_offset: the same blocks and
+    the simulator's figures (tests/helpers/tdms.py, check_started_apart)."""
+    fs, late = 50e3, 0.012
+    run = pickup_and_pressure(fs)
+    out = {}
+    for name, lat in (("same", 0.0), ("late", late)):
+        path, mp = _pickup_mf4(tmp_path / f"{name}.mf4", run, late_s=lat, fs=fs)
+        assert main(["import", str(path), "--map", str(mp), "-o", str(tmp_path / f"{name}.mcap"), "-q"]) == 0
+        out[name] = open_recording(tmp_path / f"{name}.mcap")
+    check_started_apart(out, tmp_path, run, late, fs)
+    # analogue channels on masters that start apart are still refused, naming both
+    path, mp = _pickup_mf4(tmp_path / "apart.mf4", run, late_s=late, fs=fs, offsets=[0.0, 0.0, 1e-3, 0.0])
+    with pytest.raises(SourceError, match=r"apart\.mf4: channel .*Cyl 3.* starts at 3\.513 s, .*analog\.channels\."
+                                          r"p_cyl1 at 3\.512 s: the analogue channels must start together"):
+        list(MdfSource(path, mp).blocks())

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers.tdms import MAP, _write_tdms
+from helpers.tdms import MAP, PICKUP_MAP, _write_tdms, check_started_apart, pickup_and_pressure
 
 nptdms = pytest.importorskip("nptdms")
 
@@ -81,3 +81,54 @@ def test_missing_channel_wrong_dtype_and_empty_file_are_clear(tmp_path, original
     m.write_text("[counters.rev]\ngroup = 'Encoder'\nchanel = 'rev ticks'\n")
     with pytest.raises(SourceError, match="unknown key.*chanel"):
         TdmsSource(tdms, m)
+
+
+# ---- channels that start apart (wf_start_offset) ---------------------------------------------
+_FS = 50e3
+_LATE_S = 0.012  # the pressure task started 12 ms after the pickup's (600 samples)
+
+
+@pytest.fixture(scope="module")
+def pickup_run():
+    return pickup_and_pressure(_FS)
+
+
+def _pickup_tdms(path, run, *, late_s, offsets=None):
+    """The pickup in group 'Crank' from its first sample, the pressure codes in group 'Indicating'
+    from ``late_s`` on, each channel's ``wf_start_offset`` saying so (``offsets``: per cylinder instead)."""
+    volts, codes, chans, _ = run
+    n0 = int(round(late_s * _FS))
+    objs = [nptdms.ChannelObject("Crank", "VR [V]", volts, {"wf_increment": 1 / _FS, "wf_start_offset": 0.0})]
+    for j, ch in enumerate(chans):
+        start = late_s if offsets is None else offsets[j]
+        objs.append(nptdms.ChannelObject("Indicating", f"Cyl {j + 1}", np.ascontiguousarray(codes[n0:, j]),
+                                         {"wf_increment": 1 / _FS, "wf_start_offset": start,
+                                          "volts_per_code": ch.volts_per_code, "volts_offset": ch.volts_offset}))
+    with nptdms.TdmsWriter(str(path)) as w:
+        w.write_segment(objs)
+    m = path.with_suffix(".toml")
+    m.write_text(PICKUP_MAP)
+    return path, m
+
+
+def test_a_pickup_started_before_the_pressure_is_placed_by_its_wf_start_offset(tmp_path, pickup_run):
+    """The pressure channels' wf_start_offset of 12 ms puts t = 0 at their first sample and the
+    pickup's edges 12 ms before it: the tooth times are those of the file whose channels start
+    together, moved by 12 ms, and the angle of Pmax, Pmax and net IMEP those of the simulator
+    (read as starting together, the pressure lay 144 deg late on the crank: every cycle flagged)."""
+    out = {}
+    for name, late in (("same", 0.0), ("late", _LATE_S)):
+        path, m = _pickup_tdms(tmp_path / f"{name}.tdms", pickup_run, late_s=late)
+        assert main(["import", str(path), "--map", str(m), "-o", str(tmp_path / f"{name}.mcap"), "-q"]) == 0
+        out[name] = open_recording(tmp_path / f"{name}.mcap")
+    check_started_apart(out, tmp_path, pickup_run, _LATE_S, _FS)
+
+
+def test_analogue_channels_that_start_apart_are_refused(tmp_path, pickup_run):
+    path, m = _pickup_tdms(tmp_path / "apart.tdms", pickup_run, late_s=_LATE_S,
+                           offsets=[_LATE_S, _LATE_S, _LATE_S + 0.001, _LATE_S])
+    with pytest.raises(SourceError) as e:
+        list(TdmsSource(path, m).blocks())
+    msg = str(e.value)
+    assert "apart.tdms" in msg and "analog.channels.p_cyl1 starts at 0.012 s" in msg
+    assert "analog.channels.p_cyl3 at 0.013 s" in msg and "50 samples apart" in msg and "export them" in msg
