@@ -438,6 +438,14 @@ def _marks_in_frame(calibration: EncoderCalibration | None, ppr: int, index_deg:
     return dataclasses.replace(cal, mark_deg=cal.mark_deg + index_deg)
 
 
+#: The warning of a run with neither pressure nor a cam (a tooth wheel or an encoder alone): its
+#: 0 deg is taken as a firing TDC of cylinder 1, which is as likely the gas-exchange TDC.
+PHASE_GUESSED = ("the cycle phase is not known (no cylinder pressure and no cam with edge_deg): the kinematics "
+                 "take the reference's TDC of cylinder 1 as its firing TDC, right or 360 deg off, and so the "
+                 "misfire table's cylinders (a cylinder's firings may be those of the cylinder 360 deg from it); "
+                 "map a cam ([edges.cam] or [sampled.cam] with edge_deg) or a cylinder's pressure to decide it")
+
+
 def _phase(state: PipelineState) -> float | None:
     if state.cycles is None:  # without pressure: the cam's phase, else the trigger is taken as the firing TDC
         return state.cam.phase_deg if state.cam is not None else 0.0
@@ -709,6 +717,8 @@ def pipeline_flush(state: PipelineState) -> tuple[PipelineState, list]:
             assert state.cam is not None  # _phase is None without the cycle stage only while the cam waits
             state = evolve(state, cam=evolve(state.cam, phase_deg=0.0))
     state = _release_kinematics(state, grids, out)
+    if state.cycles is None and state.cam is None and state.kin is not None and state.kin.segment >= 0:
+        out.append(B.Marker(0.0, "no_firing_tdc", PHASE_GUESSED, "/derived/kinematics"))
     if state.misfire is not None:
         mf, checks = misfire_flush(state.misfire)
         out.extend(checks)

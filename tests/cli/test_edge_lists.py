@@ -102,7 +102,9 @@ def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsy
     print(f"{pattern}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept", file=sys.__stdout__)
     assert total > 35 and valid >= 0.95 * total
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
-    assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in said
+    assert "phase is not known" not in said
     assert open_recording(tmp_path / "la_p.mcap").metadata["provenance"]["frame"].startswith("convention")
     mean_rel, rms_rel, angle_err = _kinematics_vs_truth(tmp_path / "la_p.mcap", truth)
     print(f"  speed: mean {mean_rel:+.2e}, RMS {rms_rel:.2e} relative; angle within {angle_err:.4f} deg")
@@ -121,13 +123,19 @@ def test_without_the_glitch_filter_the_double_edges_cost_the_revolutions(truth, 
     assert valid < 0.25 * total, (valid, total)
 
 
-def test_without_a_cam_the_phase_is_a_guess(truth, tmp_path):
+def test_without_a_cam_the_phase_is_a_guess(truth, tmp_path, capsys):
     """No cam, no pressure: the kinematics stays 360 deg off the truth on this recording,
-    which is what the cam of the test above fixes."""
+    which is what the cam of the test above fixes; ``process`` says the phase is a guess (the
+    misfire table's cylinder 1 is then cylinder 4's firings), and so does ``info`` of its file."""
     wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
-    _import(tmp_path, {"crank": wheel_edges(truth, wheel)}, '[edges.crank]\ncolumn = "crank"\n')
+    _import(tmp_path, {"crank": wheel_edges(truth, wheel)}, '[edges.crank]\ncolumn = "crank"\n', capsys)
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    flat = " ".join(capsys.readouterr().out.split())
+    assert "warning: the cycle phase is not known (no cylinder pressure and no cam with edge_deg)" in flat
+    assert "right or 360 deg off" in flat and "map a cam ([edges.cam] or [sampled.cam] with edge_deg)" in flat
     assert abs(_kinematics_vs_truth(tmp_path / "la_p.mcap", truth)[2] - 360.0) < 0.01
+    assert main(["info", str(tmp_path / "la_p.mcap")]) == 0
+    assert "the cycle phase is not known" in " ".join(capsys.readouterr().out.split())
 
 
 def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
