@@ -481,7 +481,7 @@ def _sampled_edges(origin, name, t, v, fs):
             return extract_edges(v, fs, float(t["low"]), float(t["high"]), level=t.get("level"), falling=falling)
         return extract_edges_auto(v, fs, level_fraction=float(t.get("auto_level", 0.5)),
                                   hysteresis=float(t.get("auto_hysteresis", 0.1)),
-                                  window_s=float(t.get("auto_window_s", 0.05)), falling=falling)
+                                  window_s=float(t.get("auto_window_s", 0.05)), falling=falling, look_ahead=True)
 
     falling = bool(t.get("falling", False))
     width_us = glitch_us_of(t, t.get("kind", "teeth"))

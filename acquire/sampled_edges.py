@@ -222,7 +222,7 @@ def _rising_crossings_auto(x, seg_len, level_frac, hyst_frac, state, out):
 
 def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: float = 0.5, hysteresis: float = 0.1,
                        window_s: float = 0.05, falling: bool = False, t0_s: float = 0.0,
-                       state: np.ndarray | None = None) -> np.ndarray:
+                       state: np.ndarray | None = None, look_ahead: bool = False) -> np.ndarray:
     """Edge times of a sampled signal with thresholds that follow its amplitude.
 
     The thresholds of :func:`extract_edges` are derived from the running range of the
@@ -231,7 +231,9 @@ def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: f
     edges are timed at ``min + level_fraction * range`` with a hysteresis of
     ``hysteresis * range`` either side. A tooth whose peaks reach past the hysteresis
     band (an attenuated tooth of at least ``2 * hysteresis`` of full height on a bipolar
-    signal) still gives its edge. No edge is taken during the first window.
+    signal) still gives its edge. No edge is taken during the first window, unless
+    ``look_ahead``: ``x`` is then the whole signal, and the first window's thresholds come
+    from its own range (every later window's are as without it).
 
     Parameters
     ----------
@@ -252,6 +254,9 @@ def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: f
         Time of the first sample ever, s.
     state : ndarray, optional
         From the previous chunk (:func:`AutoEdgeState` for the first); updated in place.
+    look_ahead : bool
+        ``x`` is the whole signal (no ``state``): the first window is timed on the range of its
+        own samples instead of being left out (a capture of a few revolutions keeps them).
 
     Returns
     -------
@@ -276,6 +281,11 @@ def extract_edges_auto(x: ArrayLike, sample_rate_hz: float, *, level_fraction: f
     elif state.shape != (10,):
         raise ValueError(f"state must have shape (10,), got {state.shape}")
     seg = max(2.0, round(window_s * sample_rate_hz))
+    if look_ahead and v.shape[0]:
+        if state[_SEEN] != 0.0:
+            raise ValueError("look_ahead needs the whole signal from its first sample (a fresh state)")
+        first = v[:int(seg)]
+        state[_PREV_MAX], state[_PREV_MIN], state[_READY] = float(first.max()), float(first.min()), 1.0
     out = np.empty(v.shape[0] // 2 + 2)
     n = _rising_crossings_auto(v, float(seg), frac, float(hysteresis), state, out)
     return t0_s + out[:n] / float(sample_rate_hz)

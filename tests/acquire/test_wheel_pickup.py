@@ -218,6 +218,41 @@ def test_60_2_pickup_csv_import_without_thresholds_or_counts(bed, tmp_path):
     assert rms < 0.1  # rad/s at 157 rad/s; measured 0.032
 
 
+def test_a_capture_of_four_revolutions_keeps_its_first_window(bed, tmp_path):
+    """A scope capture of 0.16 s (four revolutions at 1500 rpm, two cycles) that starts inside a
+    revolution: the automatic thresholds of its first 0.05 s window come from that window's own
+    samples, so its teeth are found (before, no edge was taken there: 1.25 of the 4 revolutions
+    lost, too few left to detect the wheel, and the import refused the file). Every tooth from the
+    first one on is found at its true time, the 60-2 wheel detected, every revolution kept."""
+    sig = pickup_from_truth(bed, PICKUP, FS)
+    i0 = int(round(0.3137 * FS))  # inside a revolution, well after the start of the run
+    rows = slice(i0, i0 + int(round(0.16 * FS)))
+    t = sig.t_s[rows] - sig.t_s[i0]
+    csv = tmp_path / "short.csv"
+    np.savetxt(csv, np.column_stack([t, sig.volts[rows]]), delimiter=",", header="time_s,pickup_v", comments="",
+               fmt=("%.8f", "%.6f"))
+    m = tmp_path / "wheel.toml"
+    m.write_text('[csv]\ntime_column = "time_s"\n\n[sampled.crank]\ncolumn = "pickup_v"\nfalling = true\n')
+    out = tmp_path / "short.mcap"
+    assert main(["import", str(csv), "--map", str(m), "-o", str(out), "-q"]) == 0
+    blocks = open_recording(out).blocks("/raw/teeth/crank")
+    assert (blocks[0].teeth, blocks[0].missing) == (60, 2)  # detected
+    edges = np.concatenate([b.ticks for b in blocks]).astype(np.int64) / TIMER_HZ
+    tt = sig.tooth_t_s - sig.t_s[i0]
+    inside = (tt > 0) & (tt < t[-1])
+    truth, position = tt[inside], sig.position[inside]
+    pitch_s = 1.0 / (1500 / 60 * 60)
+    assert edges[0] < truth[0] + 0.1 * pitch_s  # the first tooth of the capture, not one 0.05 s in
+    assert edges.size >= truth.size - 1  # (the last tooth may fall after the last zero crossing)
+    j = np.abs(edges[:, None] - truth[None, :]).argmin(axis=1)
+    beside = position[j] == 57  # the attenuated tooth before the gap, which moves
+    err_deg = (edges - truth[j]) * 1500 * 6.0
+    assert np.sqrt(np.mean(err_deg[~beside] ** 2)) < 0.01  # deg, as on the whole run
+    st, outs = revolutions(blocks)
+    valid = cat(outs, "valid")
+    assert valid.size >= 3 and valid.all(), [r.reasons for r in outs]
+
+
 def test_36_1_wheel_on_a_speed_ramp(tmp_path):
     """Inductive amplitude falls 3.75x from 3000 to 800 rpm; offset, noise, drift."""
     th, t, om = ramp_kinematics(3000.0, 800.0, 1.5, theta0_deg=-30.0)

@@ -186,13 +186,14 @@ def test_moving_attenuated_tooth_beside_the_gap(tmp_path, pattern, engine, noise
     assert rms < 2e-3 * np.radians(ENGINES[engine][1] * 6.0), rms  # rad/s: under 0.2 % of the mean speed
 
 
-@pytest.mark.parametrize("engine, missed", [("3cyl-2400", 25), ("6cyl-900", 15)])
-@pytest.mark.parametrize("pattern", ["36-2-1", "36-2-2-2"])
+@pytest.mark.parametrize("pattern, engine, missed", [("36-2-1", "3cyl-2400", 27), ("36-2-2-2", "3cyl-2400", 25),
+                                                     ("36-2-1", "6cyl-900", 15), ("36-2-2-2", "6cyl-900", 15)])
 def test_missed_tooth_beside_the_gap(tmp_path, pattern, engine, missed):
     """The tooth before the reference gap at 0.2 of full height gives no edge in most (the
     three-cylinder: all but one) or about half (the six-cylinder) of the revolutions: the
     wheel is still detected with that tooth, and those revolutions are kept without it,
-    nothing invented."""
+    nothing invented. (36-2-1 on the three-cylinder: 27 of 28 revolutions since the first
+    0.05 s window of the automatic thresholds is no longer left out; 25 of 26 before.)"""
     sig, blocks, (theta, t, w) = _real_pickup(tmp_path, pattern, engine, attenuation=0.2)
     assert blocks[0].wheel == Wheel.from_pattern(pattern)  # not the wheel without that tooth, not 18-1
     st, outs = revolutions(blocks)
