@@ -154,21 +154,31 @@ class CsvSource(MappedFileSource):
                            for name, t in self.map.edges.items()}
 
     # -- layout ----------------------------------------------------------------
-    def _table(self, path: Path) -> TextTable:
-        c = self.map.csv
+    def _table(self, path: Path, own: dict | None = None, table: str = "csv") -> TextTable:
+        """The text table of ``path``: laid out as ``[csv]`` says, or, when ``own`` (an edge file's
+        table) gives any of the layout keys ``delimiter``, ``decimal``, ``skip_rows``, ``columns``, as
+        those alone say (the rest detected or the defaults: not the data file's)."""
+        layout = ("delimiter", "decimal", "skip_rows", "columns")
+        c = dict(self.map.csv)
+        if own is not None and any(k in own for k in layout):
+            c = {**{k: v for k, v in c.items() if k not in layout}, **{k: own[k] for k in layout if k in own}}
         return TextTable(path, delimiter=c.get("delimiter"), columns=c.get("columns"), decimal=c.get("decimal", "."),
-                         skip_rows=c.get("skip_rows", 0), chunk_bytes=mapping_chunk_bytes(c.get("chunk_bytes")))
+                         skip_rows=c.get("skip_rows", 0), chunk_bytes=mapping_chunk_bytes(c.get("chunk_bytes")),
+                         table=table)
 
     def _edge_table(self, name: str, t: dict) -> TextTable:
         p = self.map.named_file(f"edges.{name}", t["file"], self.path.parent, allow_outside=self.allow_outside_paths)
         if not p.is_file():
             what = "not a regular file" if p.exists() else "no such file"
             raise SourceError(f"mapping: edges.{name}.file = {t['file']!r}: {what} {p}")
-        table = self._table(p)
+        table = self._table(p, t, f"edges.{name}")
         table.index(t["column"], f"edges.{name}")
         if self.time_column is None:
             raise SourceError(f"mapping: edges.{name} needs [csv] time_column (the time of each row)")
-        table.index(self.time_column, "csv.time_column")
+        if "time_column" in t:
+            table.index(t["time_column"], f"edges.{name}.time_column")
+        else:
+            table.index(self.time_column, "csv.time_column")
         return table
 
     def _head_time(self, *, as_printed: bool = False, minus: int | None = None) -> np.ndarray:
@@ -603,7 +613,7 @@ class _EdgeList:
         self.timer_hz = float(table.get("timer_hz", 80e6))
         if not (self.timer_hz > 0 and math.isfinite(self.timer_hz)):
             raise SourceError(f"mapping: {where}.timer_hz = {self.timer_hz}; it must be > 0 Hz")
-        t_s, level = _read_transitions(src, table_reader, table["column"], where)
+        t_s, level = _read_transitions(src, table_reader, table["column"], where, table.get("time_column"))
         self.glitch_us = glitch_us_of(table, self.kind)
         t_s, level, self.glitch_s = drop_glitches(t_s, level, self.glitch_us * 1e-6)
         self.notes: list[str] = []
@@ -700,7 +710,8 @@ class _EdgeList:
         yield from out
 
 
-def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str,
+                      time_column: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(t_s, level)`` of every change of a 0/1 level column (times from the imported file's
     first row, ``level`` the level after it); the first row sets the level before."""
     times, levels = [], []
@@ -708,16 +719,18 @@ def _read_transitions(src: CsvSource, table: TextTable, column: str, where: str)
     rows = 0
     # a time column of large values (a Unix time, 1.7e9 s: float64 steps of 2.4e-7 s) is read as its
     # value minus a whole number near its first, exactly (CsvSource._exact_time_origin)
-    offsets = {src.time_column: src._exact_time[0]} if src._exact_time is not None else None
+    time_column = time_column or src.time_column
+    assert time_column is not None  # the edge lists need [csv] time_column (CsvSource)
+    offsets = {time_column: src._exact_time[0]} if src._exact_time is not None else None
     t_first_s = src.t_first_s or 0.0
-    for _, d in table.chunks([column, src.time_column], offsets=offsets):
+    for _, d in table.chunks([column, time_column], offsets=offsets):
         high = d[column] >= 0.5
         if not high.size:
             continue
         rows += high.size
         before = np.concatenate([[high[0] if prev is None else prev], high[:-1]])
         change = high != before
-        t = d[src.time_column][change]
+        t = d[time_column][change]
         times.append((t - src._exact_time[1]) * src.time_scale if src._exact_time is not None
                      else t * src.time_scale - t_first_s)
         levels.append(high[change])

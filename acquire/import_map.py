@@ -111,8 +111,11 @@ _ANALOG_KEYS = _WHERE_KEYS | set(_SCALE_KEYS) | {"unit", "sensor", "quantise_ste
 #: Keys of the mapping's file-level ``[csv]`` table (text and CSV exports, docs/importing.md).
 CSV_KEYS = {"delimiter", "columns", "time_column", "time_unit", "decimal", "skip_rows", "sample_rate_hz",
             "chunk_bytes"}
+#: The layout keys an edge list in a file of its own (``[edges.<name>] file``) may give for that file,
+#: in place of ``[csv]``'s: a logic analyser's export beside a scope's of another locale or header.
+EDGE_FILE_KEYS = ("delimiter", "decimal", "skip_rows", "columns", "time_column")
 _EDGE_KEYS = {"column", "file", "kind", "teeth", "missing", "wheel", "tooth_angles_deg", "timer_hz", "falling",
-              "glitch_us", "edge_deg"}
+              "glitch_us", "edge_deg", *EDGE_FILE_KEYS}
 _SAMPLED_KEYS = _WHERE_KEYS | {"kind", "low", "high", "level", "falling", "teeth", "missing", "wheel",
                                "tooth_angles_deg",
                                "sample_rate_hz", "timer_hz", "auto_level", "auto_hysteresis", "auto_window_s",

@@ -108,14 +108,15 @@ class TextTable:
     """
 
     def __init__(self, path: str | Path, *, delimiter: str | None = None, columns: Sequence[str] | None = None,
-                 decimal: str = ".", skip_rows: int = 0, chunk_bytes: int = 1 << 19) -> None:
+                 decimal: str = ".", skip_rows: int = 0, chunk_bytes: int = 1 << 19, table: str = "csv") -> None:
         self.path = Path(path)
+        self.table = table  # the mapping table of its layout keys, for the advice (an edge file's own)
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such file")
         if decimal not in (".", ","):
-            raise SourceError(f"mapping: csv.decimal = {decimal!r}; it must be '.' or ','")
+            raise SourceError(f"mapping: {table}.decimal = {decimal!r}; it must be '.' or ','")
         if not (isinstance(skip_rows, int) and skip_rows >= 0):
-            raise SourceError(f"mapping: csv.skip_rows = {skip_rows!r}; it must be a whole number >= 0")
+            raise SourceError(f"mapping: {table}.skip_rows = {skip_rows!r}; it must be a whole number >= 0")
         if not (isinstance(chunk_bytes, int) and chunk_bytes >= 1):
             raise SourceError(f"mapping: csv.chunk_bytes = {chunk_bytes!r}; it must be a whole number >= 1")
         self.decimal, self.skip_rows, self.chunk_bytes = decimal, skip_rows, chunk_bytes
@@ -131,7 +132,7 @@ class TextTable:
             self.delimiter = self._sniff(head[1:] if columns is None and len(head) > 1 else head)
         else:
             if delimiter not in DELIMITERS:
-                raise SourceError(f"mapping: csv.delimiter = {delimiter!r}; use one of ',', 'tab', ';', "
+                raise SourceError(f"mapping: {table}.delimiter = {delimiter!r}; use one of ',', 'tab', ';', "
                                   "'whitespace'")
             self.delimiter = DELIMITERS[delimiter]
         if decimal == "," and self.delimiter == ",":
@@ -141,13 +142,13 @@ class TextTable:
             self.header_lines = skip_rows + 1
         else:
             if not (isinstance(columns, list) and columns and all(isinstance(c, str) for c in columns)):
-                raise SourceError("mapping: csv.columns must be a list of column names, e.g. "
+                raise SourceError(f"mapping: {table}.columns must be a list of column names, e.g. "
                                   '["Time [s]", "Pressure [V]"]')
             self.columns = list(columns)
             self.header_lines = skip_rows
             n = len(self._split(head[0]))
             if n != len(self.columns):
-                raise SourceError(f"{self.path}: line {skip_rows + 1} has {n} fields, but csv.columns names "
+                raise SourceError(f"{self.path}: line {skip_rows + 1} has {n} fields, but {table}.columns names "
                                   f"{len(self.columns)}; name one column per field")
         named = [c for c in self.columns if c != ""]  # unnamed columns (trailing delimiters) cannot be mapped
         if len(set(named)) != len(named):
@@ -170,8 +171,8 @@ class TextTable:
         if len(counts) == 1 and counts.pop() > 1:
             return None
         raise SourceError(f"{self.path}: cannot tell the delimiter from the first lines (tried tab, ';', ',' "
-                          "and whitespace); give it in the mapping: [csv] delimiter = \",\" (or \"tab\", \";\", "
-                          "\"whitespace\")")
+                          f"and whitespace); give it in the mapping: [{self.table}] delimiter = \",\" (or \"tab\", "
+                          "\";\", \"whitespace\")")
 
     def _split(self, line: str, delimiter: str | None = "unset") -> list:
         d = self.delimiter if delimiter == "unset" else delimiter
@@ -338,13 +339,13 @@ class TextTable:
         the file was cut inside it (:meth:`_cut_error`).
         """
         n_fields = len(self.columns)
-        declared = "the header row" if self.header_lines > self.skip_rows else "csv.columns"
+        declared = "the header row" if self.header_lines > self.skip_rows else f"{self.table}.columns"
         if cut and n < n_fields:
             return self._cut_error(line_no, f"it has {n} of the {n_fields} fields {declared} declares")
         hint = "; correct or delete that line"
         if n == n_fields + 1 and self.delimiter is not None and self._split(line)[-1] == "":
             hint = (f"; if every data row ends with a delimiter the header lacks, name the empty last field: "
-                    f"[csv] columns = [..., \"\"] with skip_rows = {self.header_lines}")
+                    f"[{self.table}] columns = [..., \"\"] with skip_rows = {self.header_lines}")
         return SourceError(f"{self.path}: line {line_no} has {n} fields, but {declared} declares {n_fields} "
                            f"({', '.join(repr(c) for c in self.columns)}){hint}")
 
@@ -355,7 +356,7 @@ class TextTable:
         if line_no == self.header_lines + 1 and not any(NUMBER.fullmatch(f.strip().replace(self.decimal, "."))
                                                          for f in fields):
             names = ", ".join(f'"{c}"' for c in self.columns)
-            return (f"no field of line {line_no} is a number: a units row under the header? Skip it: [csv] "
+            return (f"no field of line {line_no} is a number: a units row under the header? Skip it: [{self.table}] "
                     f"skip_rows = {line_no} with columns = [{names}]")
         return "correct it, or see docs/importing.md for the number format"
 

@@ -210,6 +210,44 @@ def _pressure_case(tmp_path, truth_blocks, *, cam, dead, crank=None):
     return raw, out
 
 
+def test_an_edge_file_of_another_layout_than_the_data_file(tmp_path, capsys):
+    """A scope's export of the European kind (';', decimal commas, a units row, its time column
+    'Zeit') beside a logic analyser's edge list ('Time [s]', ',', decimal points): the edge file's
+    own delimiter / decimal / time_column in its [edges.*] table read it (before, [csv]'s decimal
+    ',' applied to it and no delimiter could be found, with advice no mapping could follow); the
+    cycles are those of the plain export bit for bit. Without its own keys the error names the
+    edge table to put them in."""
+    blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5).blocks())
+    raw, out = _pressure_case(tmp_path, blocks, cam=True, dead=False)
+    assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
+    plain = open_recording(out).blocks("/derived/cycles")
+    text = (tmp_path / "p.csv").read_text().splitlines()
+    names = text[0].split(",")[1:]
+    eu = [";".join(["Zeit", *names]), ";".join(["s"] + ["V"] * len(names))]
+    eu += [line.replace(",", ";").replace(".", ",") for line in text[1:]]
+    (tmp_path / "eu.csv").write_text("\n".join(eu) + "\n")
+    cols = ", ".join(f'"{c}"' for c in ["Zeit", *names])
+    m = (tmp_path / "m.toml").read_text().replace('[csv]\ntime_column = "Time [s]"\n',
+                                                  f'[csv]\ntime_column = "Zeit"\ndecimal = ","\nskip_rows = 2\n'
+                                                  f"columns = [{cols}]\n")
+    (tmp_path / "eu_bare.toml").write_text(m)
+    own = 'delimiter = ","\ndecimal = "."\ntime_column = "Time [s]"\n'
+    m = m.replace('file = "la.csv"\n', 'file = "la.csv"\n' + own)
+    (tmp_path / "eu.toml").write_text(m)
+    capsys.readouterr()
+    assert main(["import", str(tmp_path / "eu.csv"), "--map", str(tmp_path / "eu_bare.toml"),
+                 "-o", str(tmp_path / "bare.mcap"), "-q"]) == 2
+    err = capsys.readouterr().err  # [csv] decimal ',' excludes ',' there
+    assert "la.csv: cannot tell the delimiter" in err and 'give it in the mapping: [edges.crank] delimiter = ","' in err
+    assert main(["import", str(tmp_path / "eu.csv"), "--map", str(tmp_path / "eu.toml"),
+                 "-o", str(tmp_path / "eu.mcap"), "-q"]) == 0
+    assert main(["process", str(tmp_path / "eu.mcap"), "-o", str(tmp_path / "eu_p.mcap"), "-q"]) == 0
+    got = open_recording(tmp_path / "eu_p.mcap").blocks("/derived/cycles")
+    assert len(got) == len(plain) > 12
+    assert [(m.cylinder, m.pmax_bar, m.theta_pmax_deg, m.imep_net_bar) for m in got] == \
+        [(m.cylinder, m.pmax_bar, m.theta_pmax_deg, m.imep_net_bar) for m in plain]
+
+
 @pytest.mark.parametrize("mode", ["test_point", "motored"])
 def test_the_cam_decides_the_phase_and_agrees_with_the_pressure(tmp_path, mode):
     blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5, mode=mode).blocks())
