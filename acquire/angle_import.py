@@ -9,7 +9,8 @@ per cylinder, in one of three forms:
 * **long**: the cycles stacked, one row per angle; a new cycle starts where ``cycle_column``
   changes or, without one, where the angle restarts (falls);
 * **wide**: one column per cycle and cylinder (``columns = [...]`` or a glob such as
-  ``"P1 cycle *"`` in the channel's table), one angle column for all;
+  ``"P1 cycle *"`` or ``"P1 cycle * [bar]"`` in the channel's table: ``*`` and ``?`` the only
+  wildcards, brackets the names' own), one angle column for all;
 * **single**: one cycle (a long table without a restart).
 
 Every cycle spans the 720 deg of a four-stroke cycle on the same angles: ``720 / step``
@@ -241,7 +242,10 @@ class _Table:
                               f"{', '.join(repr(n) for n in self.names if n)}")
 
     def glob(self, pattern: str, where: str) -> list[str]:
-        got = [n for n in self.names if n and fnmatch.fnmatchcase(n, pattern)]
+        """The columns ``pattern`` matches: ``*`` any text, ``?`` one character; brackets are the
+        column names' own (``"P1 cycle * [bar]"``), not fnmatch's character sets."""
+        literal = pattern.replace("[", "[[]")
+        got = [n for n in self.names if n and fnmatch.fnmatchcase(n, literal)]
         if not got:
             raise SourceError(f"{self.path}: [{where}] columns = {pattern!r} matches no column; its columns: "
                               f"{', '.join(repr(n) for n in self.names if n)}")

@@ -242,6 +242,32 @@ def test_wide_xlsx_4cyl_zero_not_at_tdc_matches_time_domain(root, step_deg):
     assert _compare(shifted, cm, cycles, tdc, bound_bar=bound) >= 4
 
 
+def test_wide_csv_whose_column_names_carry_a_unit_in_brackets(root):
+    """A wide CSV export named 'P1 cycle 3 [psi]' ...: the glob 'P1 cycle * [psi]' takes its
+    brackets as written (fnmatch had read '[psi]' as a set of one letter and matched no column:
+    the file was refused); in psi, on an axis in rad, it gives the per-cycle figures of the same
+    cycles as a long CSV in bar and deg, to the rounding of the unit conversions."""
+    cp, _, _, rpm = _time_domain(root, "3cyl")
+    cycles, theta, p = _export(cp, 1.0, 0.0)
+    _write_long(root / "brk_long.csv", cycles, theta, p)
+    long_m = _angle_metrics(root, "brk_long", root / "brk_long.csv", _mapping(3, speed=rpm))
+    with open(root / "brk_wide.csv", "w") as f:
+        f.write("CA [rad]," + ",".join(f"P{c + 1} cycle {k} [psi]" for c in range(3) for k in cycles) + "\n")
+        for i, th in enumerate(theta):
+            f.write(repr(float(np.radians(th))) + "," + ",".join(
+                repr(float(p[j, i, c]) / 0.0689475729) for c in range(3) for j in range(len(cycles))) + "\n")
+    mapping = ['[angle]', 'column = "CA [rad]"', 'unit = "rad"', "zero_deg = 0.0", f"speed_rpm = {rpm}"]
+    for c in range(1, 4):
+        mapping += [f"[angle.channels.p_cyl{c}]", f'columns = "P{c} cycle * [psi]"', 'unit = "psi"']
+    wide_m = _angle_metrics(root, "brk_wide", root / "brk_wide.csv", "\n".join(mapping) + "\n")
+    assert len(wide_m) == len(long_m) == 3 * len(cycles)
+    for (ka, a), (kb, b) in zip(sorted(long_m.items()), sorted(wide_m.items())):  # the wide cycles count from 0
+        assert ka[1] == kb[1] and ka[0] - cycles[0] == kb[0]
+        assert abs(b.pmax_bar - a.pmax_bar) < 1e-9 * a.pmax_bar
+        assert abs(b.theta_pmax_deg - a.theta_pmax_deg) < 1e-6
+        assert abs(b.imep_net_bar - a.imep_net_bar) < 1e-9 * abs(a.imep_net_bar) + 1e-12
+
+
 def test_six_cylinder_1deg_absolute_long_csv_matches_time_domain(root):
     """A 6-cylinder engine at 1400 rpm and 40 N m, no sensor noise, exported at 1 deg as absolute
     pressure (``[pegging] method = "absolute"``): the figures, heat release included, are those of
