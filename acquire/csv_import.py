@@ -306,7 +306,7 @@ class CsvSource(MappedFileSource):
                       else "float64 samples")
             chans[role] = {"column": t["column"], "scaling": scaling_source(t, {}), "stored": stored}
         csv = {"file": self.path.name, "delimiter": self.table.delimiter_name,
-               "decimal": self.table.decimal, "columns": self.table.columns,
+               "decimal": self.table.decimal, "encoding": self.table.encoding, "columns": self.table.columns,
                "header": self.map.csv.get("columns") is None, "sample_rate_hz": self._fs,
                "time_column": self.time_column, "analog": chans, "mapping": self.map.text}
         # where the counter trains lie (trigger_ticks, a period train's first_edge_ticks): processing

@@ -83,8 +83,27 @@ def minus_whole(cells: Sequence[str], values: np.ndarray, offset: int) -> np.nda
     return out
 
 
-def _open(path: Path) -> io.TextIOWrapper:
-    return open(path, encoding="utf-8-sig")
+#: Text encodings a table is read in, the first that decodes its head (header, preamble): UTF-8
+#: (with or without a byte-order mark), else Windows-1252, which DAQ software of European locales
+#: writes ("Temp [\u00b0C]", "\u00d6l"), else Latin-1 (any byte). Numbers are ASCII in every one.
+ENCODINGS = ("utf-8-sig", "cp1252", "latin-1")
+
+
+def _encoding(path: Path, lines: int) -> str:
+    """The first of :data:`ENCODINGS` that decodes the first ``lines`` lines of ``path``."""
+    with open(path, "rb") as f:
+        head = b"".join(itertools.islice(f, lines))
+    for enc in ENCODINGS:
+        try:
+            head.decode(enc)
+        except UnicodeDecodeError:
+            continue
+        return enc
+    return ENCODINGS[-1]  # latin-1 decodes every byte
+
+
+def _open(path: Path, encoding: str = "utf-8-sig") -> io.TextIOWrapper:
+    return open(path, encoding=encoding)
 
 
 class TextTable:
@@ -121,7 +140,8 @@ class TextTable:
             raise SourceError(f"mapping: csv.chunk_bytes = {chunk_bytes!r}; it must be a whole number >= 1")
         self.decimal, self.skip_rows, self.chunk_bytes = decimal, skip_rows, chunk_bytes
         try:
-            with _open(self.path) as f:
+            self.encoding = _encoding(self.path, skip_rows + _SNIFF_LINES)
+            with _open(self.path, self.encoding) as f:
                 head = [line for line in itertools.islice(f, skip_rows, skip_rows + _SNIFF_LINES)]
         except (OSError, UnicodeDecodeError) as exc:
             raise SourceError(f"{self.path}: cannot be read as text: {exc}") from exc
@@ -210,12 +230,15 @@ class TextTable:
         exact = {names.index(n): int(off) for n, off in (offsets or {}).items() if n in names}
         empty_ok = {self.columns.index(n) for n in allow_empty if n in self.columns}
         line_no = self.header_lines  # lines before the first data line
-        with _open(self.path) as f:
+        with _open(self.path, self.encoding) as f:
             for _ in range(self.header_lines):
                 f.readline()
             tail = ""
             while True:
-                block = f.read(self.chunk_bytes)
+                try:
+                    block = f.read(self.chunk_bytes)
+                except UnicodeDecodeError:
+                    raise self._undecodable() from None
                 text = tail + block
                 if not block:
                     tail = ""
@@ -359,6 +382,22 @@ class TextTable:
             return (f"no field of line {line_no} is a number: a units row under the header? Skip it: [{self.table}] "
                     f"skip_rows = {line_no} with columns = [{names}]")
         return "correct it, or see docs/importing.md for the number format"
+
+    def _undecodable(self) -> SourceError:
+        """The first line that is not text in :attr:`encoding` (the one the file's first lines read
+        in): named with its byte offset and the byte (read again as bytes, only on this error)."""
+        offset = 0
+        with open(self.path, "rb") as f:
+            for k, raw in enumerate(f, start=1):
+                try:
+                    raw.decode(self.encoding)
+                except UnicodeDecodeError as exc:
+                    return SourceError(f"{self.path}: line {k} (byte {offset + exc.start}) holds the byte "
+                                       f"0x{raw[exc.start]:02x}, not text in {self.encoding} (the encoding its "
+                                       "first lines read in); correct or delete that line, or save the file "
+                                       "again in one encoding (UTF-8)")
+                offset += len(raw)
+        return SourceError(f"{self.path}: not text in {self.encoding}; save the file again in one encoding (UTF-8)")
 
     def _cut_error(self, line_no: int, what: str) -> SourceError:
         """The file ends inside line ``line_no``, its last, which has no line end and is incomplete

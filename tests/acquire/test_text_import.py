@@ -129,6 +129,46 @@ def test_column_names_are_used_as_written(tmp_path):
     assert np.array_equal(table.read(["Time [s]"])["Time [s]"], [0.0, 1e-4, 2e-4])
 
 
+def test_a_windows_1252_export_is_read_and_a_later_foreign_byte_named(tmp_path):
+    """German DAQ software writes its header in Windows-1252 ('Öltemp [°C]', 'Druck [µV]'): the
+    table reads it (it had been refused: "'utf-8' codec can't decode byte 0xd6"), its columns
+    named as written and its values those of the same table in UTF-8, bit for bit, through the
+    mapping's own (UTF-8) column names; an import records the encoding. A byte that is not text
+    in the encoding of the first lines, further down, is named by its line and byte offset."""
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((3000, 3)) * np.array([1.0, 0.2, 5.0])
+    t = np.arange(3000) / 20e3
+    head = "Zeit [s];Druck Zyl. 1 [µV];Öltemp [°C];Drehzahl [1/min]\n"
+    body = "".join(f"{a:.8f};{float(b)!r};{float(c)!r};{float(d)!r}\n".replace(".", ",") for a, (b, c, d) in zip(t, x))
+    (tmp_path / "u.csv").write_text(head + body, encoding="utf-8")
+    (tmp_path / "w.csv").write_bytes((head + body).encode("cp1252"))
+    got = {}
+    for name in ("u", "w"):
+        table = TextTable(tmp_path / f"{name}.csv", decimal=",")
+        assert table.columns == ["Zeit [s]", "Druck Zyl. 1 [µV]", "Öltemp [°C]", "Drehzahl [1/min]"]
+        got[name] = table.read(["Druck Zyl. 1 [µV]", "Öltemp [°C]"])
+        assert table.encoding == {"u": "utf-8-sig", "w": "cp1252"}[name]
+    for k in got["u"]:
+        assert got["u"][k].tobytes() == got["w"][k].tobytes()
+    assert np.array_equal(got["w"]["Öltemp [°C]"], x[:, 1])
+    (tmp_path / "w.toml").write_text('[csv]\ntime_column = "Zeit [s]"\ndecimal = ","\n[analog.channels.p_cyl1]\n'
+                                     'column = "Druck Zyl. 1 [µV]"\nunit = "bar"\nunit_per_volt = 15.0\n',
+                                     encoding="utf-8")
+    assert main(["import", str(tmp_path / "w.csv"), "--map", str(tmp_path / "w.toml"),
+                 "-o", str(tmp_path / "w.mcap"), "-q"]) == 0
+    rec = open_recording(tmp_path / "w.mcap")
+    assert rec.metadata["csv"]["encoding"] == "cp1252"
+    assert np.array_equal(np.concatenate([b.codes for b in rec.blocks("/raw/adc")])[:, 0], x[:, 0])
+    lines = (head + body).splitlines(keepends=True)
+    lines[2000] = lines[2000].replace("\n", "µ\n")  # a foreign byte on line 2001, after 20 clean lines
+    data = b"".join(ln.encode("utf-8") if k != 2000 else ln.encode("cp1252") for k, ln in enumerate(lines))
+    (tmp_path / "late.csv").write_bytes(data)
+    offset = len(b"".join(ln.encode("utf-8") for ln in lines[:2000])) + len(lines[2000]) - 2
+    with pytest.raises(SourceError, match=rf"late\.csv: line 2001 \(byte {offset}\) holds the byte 0xb5, not text "
+                                          r"in utf-8-sig .*; correct or delete that line"):
+        TextTable(tmp_path / "late.csv", decimal=",").read(["Öltemp [°C]"])
+
+
 def _table_file(path, rng, n, delimiter=",", decimal="."):
     x = rng.standard_normal((n, 3)) * np.array([1e-3, 10.0, 1e5])
     return _write(path, ["a[V]", "b", "c"], list(x.T), delimiter, decimal), x
