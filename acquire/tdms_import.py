@@ -137,7 +137,7 @@ class TdmsSource(MappedFileSource):
             have = "; ".join(f"{g.name}: {', '.join(c.name for c in g.channels())}"
                              for g in self._file.groups())
             raise SourceError(f"{self.path}: mapped channel {g_name!r}/{c_name!r} ({where}) is not "
-                              f"in the file; it has {have}") from None
+                              f"in the file (its groups and channels: {have}); map one of those") from None
         props = {k: _jsonable(v) for k, v in ch.properties.items()}
         plan = self._plan(where, table, ch)
         scaled = plan["stored"] == "scaled float64"

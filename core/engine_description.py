@@ -343,7 +343,8 @@ class EngineDescription:
             if not isinstance(order, list) or len(order) != n or not all(
                     isinstance(c, int) and not isinstance(c, bool) for c in order):
                 raise EngineFileError(f"{w}: firing_order = {order!r} must list the {n} cylinder numbers "
-                                      f"1..{n} in firing order, e.g. {list(range(1, n + 1))}")
+                                      f"1..{n} in firing order; give them all (e.g. {list(range(1, n + 1))}), "
+                                      "or correct cylinders")
             try:
                 tdc = firing_order_to_tdc_deg(order)
             except ValueError as exc:

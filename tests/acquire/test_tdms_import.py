@@ -65,7 +65,9 @@ def test_missing_channel_wrong_dtype_and_empty_file_are_clear(tmp_path, original
     m = tmp_path / "map.toml"
     m.write_text(MAP)
     tdms = _write_tdms(tmp_path / "nodeg.tdms", original, drop="deg ticks")
-    with pytest.raises(SourceError, match=r"mapped channel 'Encoder'/'deg ticks' \(counters.deg\) is not in the file"):
+    with pytest.raises(SourceError, match=r"mapped channel 'Encoder'/'deg ticks' \(counters.deg\) is not in the "
+                                          r"file \(its groups and channels: ADC: .*; Encoder: rev ticks\); map one "
+                                          r"of those$"):
         list(TdmsSource(tdms, m).blocks())
     tdms = _write_tdms(tmp_path / "float.tdms", original, deg_dtype=np.float64)
     with pytest.raises(SourceError, match="counters.deg: channel has dtype float64, expected unsigned"):

@@ -77,6 +77,8 @@ def test_firing_order_gives_the_firing_tdcs():
     ({"engine": {"conrod_mm": 30.0}}, ["conrod_mm", "half the stroke"]),
     ({"engine": {"firing_order": [1, 2, 2]}}, ["firing_order", "every cylinder 1..3"]),
     ({"engine": {"firing_order": [2, 1, 3]}}, ["firing_order", "start with cylinder 1"]),
+    ({"engine": {"cylinders": 3, "firing_order": [1, 3, 4, 2]}},
+     ["firing_order", "the 3 cylinder numbers", "give them all (e.g. [1, 2, 3]), or correct cylinders"]),
     ({"engine": {"firing_order": [1, 3, 2], "firing_tdc_deg": [0, 240, 480]}},
      ["firing_order", "firing_tdc_deg", "give one of the two"]),
     ({"engine": {"firing_tdc_deg": [10, 240, 480]}}, ["firing_tdc_deg", "start with 0"]),
