@@ -102,7 +102,9 @@ def test_glitchy_edge_list_with_a_cam_and_no_wheel_stated(truth, tmp_path, capsy
     print(f"{pattern}: {n_glitches} glitches dropped, {valid} of {total} revolutions kept", file=sys.__stdout__)
     assert total > 35 and valid >= 0.95 * total
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
-    assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "cycle phase from the cam: its edge at 100.0 deg after the firing TDC" in said
+    assert "phase is not known" not in said
     assert open_recording(tmp_path / "la_p.mcap").metadata["provenance"]["frame"].startswith("convention")
     mean_rel, rms_rel, angle_err = _kinematics_vs_truth(tmp_path / "la_p.mcap", truth)
     print(f"  speed: mean {mean_rel:+.2e}, RMS {rms_rel:.2e} relative; angle within {angle_err:.4f} deg")
@@ -121,13 +123,19 @@ def test_without_the_glitch_filter_the_double_edges_cost_the_revolutions(truth, 
     assert valid < 0.25 * total, (valid, total)
 
 
-def test_without_a_cam_the_phase_is_a_guess(truth, tmp_path):
+def test_without_a_cam_the_phase_is_a_guess(truth, tmp_path, capsys):
     """No cam, no pressure: the kinematics stays 360 deg off the truth on this recording,
-    which is what the cam of the test above fixes."""
+    which is what the cam of the test above fixes; ``process`` says the phase is a guess (the
+    misfire table's cylinder 1 is then cylinder 4's firings), and so does ``info`` of its file."""
     wheel = ToothWheelConfig(first_tooth_deg=FIRST_TOOTH_DEG)
-    _import(tmp_path, {"crank": wheel_edges(truth, wheel)}, '[edges.crank]\ncolumn = "crank"\n')
+    _import(tmp_path, {"crank": wheel_edges(truth, wheel)}, '[edges.crank]\ncolumn = "crank"\n', capsys)
     assert main(["process", str(tmp_path / "la.mcap"), "-o", str(tmp_path / "la_p.mcap"), "-q"]) == 0
+    flat = " ".join(capsys.readouterr().out.split())
+    assert "warning: the cycle phase is not known (no cylinder pressure and no cam with edge_deg)" in flat
+    assert "right or 360 deg off" in flat and "map a cam ([edges.cam] or [sampled.cam] with edge_deg)" in flat
     assert abs(_kinematics_vs_truth(tmp_path / "la_p.mcap", truth)[2] - 360.0) < 0.01
+    assert main(["info", str(tmp_path / "la_p.mcap")]) == 0
+    assert "the cycle phase is not known" in " ".join(capsys.readouterr().out.split())
 
 
 def test_the_edge_with_the_clean_gap_is_chosen(truth, tmp_path, capsys):
@@ -200,6 +208,44 @@ def _pressure_case(tmp_path, truth_blocks, *, cam, dead, crank=None):
     raw, out = tmp_path / f"i{cam:d}.mcap", tmp_path / f"o{cam:d}.mcap"
     assert main(["import", str(tmp_path / "p.csv"), "--map", str(tmp_path / "m.toml"), "-o", str(raw), "-q"]) == 0
     return raw, out
+
+
+def test_an_edge_file_of_another_layout_than_the_data_file(tmp_path, capsys):
+    """A scope's export of the European kind (';', decimal commas, a units row, its time column
+    'Zeit') beside a logic analyser's edge list ('Time [s]', ',', decimal points): the edge file's
+    own delimiter / decimal / time_column in its [edges.*] table read it (before, [csv]'s decimal
+    ',' applied to it and no delimiter could be found, with advice no mapping could follow); the
+    cycles are those of the plain export bit for bit. Without its own keys the error names the
+    edge table to put them in."""
+    blocks = list(SimTestBed(CFG, speed_rpm=2600.0, load_nm=20.0, cycles=10, seed=5).blocks())
+    raw, out = _pressure_case(tmp_path, blocks, cam=True, dead=False)
+    assert main(["process", str(raw), "-o", str(out), "-q"]) == 0
+    plain = open_recording(out).blocks("/derived/cycles")
+    text = (tmp_path / "p.csv").read_text().splitlines()
+    names = text[0].split(",")[1:]
+    eu = [";".join(["Zeit", *names]), ";".join(["s"] + ["V"] * len(names))]
+    eu += [line.replace(",", ";").replace(".", ",") for line in text[1:]]
+    (tmp_path / "eu.csv").write_text("\n".join(eu) + "\n")
+    cols = ", ".join(f'"{c}"' for c in ["Zeit", *names])
+    m = (tmp_path / "m.toml").read_text().replace('[csv]\ntime_column = "Time [s]"\n',
+                                                  f'[csv]\ntime_column = "Zeit"\ndecimal = ","\nskip_rows = 2\n'
+                                                  f"columns = [{cols}]\n")
+    (tmp_path / "eu_bare.toml").write_text(m)
+    own = 'delimiter = ","\ndecimal = "."\ntime_column = "Time [s]"\n'
+    m = m.replace('file = "la.csv"\n', 'file = "la.csv"\n' + own)
+    (tmp_path / "eu.toml").write_text(m)
+    capsys.readouterr()
+    assert main(["import", str(tmp_path / "eu.csv"), "--map", str(tmp_path / "eu_bare.toml"),
+                 "-o", str(tmp_path / "bare.mcap"), "-q"]) == 2
+    err = capsys.readouterr().err  # [csv] decimal ',' excludes ',' there
+    assert "la.csv: cannot tell the delimiter" in err and 'give it in the mapping: [edges.crank] delimiter = ","' in err
+    assert main(["import", str(tmp_path / "eu.csv"), "--map", str(tmp_path / "eu.toml"),
+                 "-o", str(tmp_path / "eu.mcap"), "-q"]) == 0
+    assert main(["process", str(tmp_path / "eu.mcap"), "-o", str(tmp_path / "eu_p.mcap"), "-q"]) == 0
+    got = open_recording(tmp_path / "eu_p.mcap").blocks("/derived/cycles")
+    assert len(got) == len(plain) > 12
+    assert [(m.cylinder, m.pmax_bar, m.theta_pmax_deg, m.imep_net_bar) for m in got] == \
+        [(m.cylinder, m.pmax_bar, m.theta_pmax_deg, m.imep_net_bar) for m in plain]
 
 
 @pytest.mark.parametrize("mode", ["test_point", "motored"])
