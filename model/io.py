@@ -633,11 +633,11 @@ def load_bundle_files(path: PathLike) -> tuple[dict[EstimatorKind | str, Estimat
     try:
         shared = loads_json(base_path.read_text()) if base_path.exists() else {}
     except (OSError, ValueError) as exc:
-        raise ModelFileError(f"{base_path}: cannot read the bundle's baselines ({exc}); "
-                             "expected the JSON written by `crankpress train` (or no file)") from exc
+        raise ModelFileError(f"{base_path}: cannot read the bundle's baselines ({exc}); expected the JSON written "
+                             "by `crankpress train`: copy the model's files again, or train it again") from exc
     if not isinstance(shared, dict):
         raise ModelFileError(f"{base_path}: a JSON {type(shared).__name__}, expected the bundle's baselines "
-                             "(a JSON object)")
+                             "(a JSON object); copy the model's files again, or train it again")
     estimators: dict[EstimatorKind | str, Estimator] = {}
     provenance: dict[str, Any] = {}
     for name, slot in BUNDLE_LAYOUT.items():

@@ -67,6 +67,10 @@ PRINTED_BY = {
     ("process/offline.py", "--engine"): ("process", "batch"),
     ("process/cycle_table.py", "--prediction"): ("export",),
     ("model/workflow.py", "--holdout-point"): ("train",),
+    ("model/workflow.py", "--no-baselines"): ("train",),
+    ("model/workflow.py", "--prior"): ("train",),
+    ("model/map_check.py", "--holdout-point"): ("train",),
+    ("model/multi.py", "--step"): ("process",),  # the grid check's docstring: a recording processed with --step
     ("model/multi.py", "--encoder"): ("process",),  # predict/evaluate: process the recording with it
     ("process/tdc.py", "--adc-clock-ppm"): ("process", "batch"),
     ("process/tdc.py", "--fired"): ("tdc",),
