@@ -195,17 +195,24 @@ def test_auto_threshold_kernel_matches_reference_and_chunks():
 
 # ---- acceptance: 60-2 pickup through a CSV file, no thresholds, no tooth counts ---------
 @pytest.mark.slow
+def _import_pickup_csv(tmp_path, name: str, t_s: np.ndarray, volts: np.ndarray):
+    """``crankpress import`` of a scope's two-column CSV (time, falling-edge pickup volts), thresholds
+    and wheel left to the import; the recording's path."""
+    csv = tmp_path / f"{name}.csv"
+    np.savetxt(csv, np.column_stack([t_s, volts]), delimiter=",", header="time_s,pickup_v", comments="",
+               fmt=("%.8f", "%.6f"))
+    m = tmp_path / "wheel.toml"
+    m.write_text('[csv]\ntime_column = "time_s"\n\n[sampled.crank]\ncolumn = "pickup_v"\nfalling = true\n')
+    out = tmp_path / f"{name}.mcap"
+    assert main(["import", str(csv), "--map", str(m), "-o", str(out), "-q"]) == 0
+    return out
+
+
 def test_60_2_pickup_csv_import_without_thresholds_or_counts(bed, tmp_path):
     th, t, om = truth_arrays(bed)
     sig = pickup_from_truth(bed, PICKUP, FS)
-    csv = tmp_path / "scope.csv"
-    np.savetxt(csv, np.column_stack([sig.t_s - sig.t0_s, sig.volts]), delimiter=",", header="time_s,pickup_v",
-               comments="", fmt=("%.8f", "%.6f"))
-    m = tmp_path / "wheel.toml"
-    m.write_text('[csv]\ntime_column = "time_s"\n\n[sampled.crank]\ncolumn = "pickup_v"\nfalling = true\n')
-    out = tmp_path / "scope.mcap"
-    assert main(["import", str(csv), "--map", str(m), "-o", str(out), "-q"]) == 0
-    blocks = open_recording(out).blocks("/raw/teeth/crank")
+    blocks = open_recording(_import_pickup_csv(tmp_path, "scope", sig.t_s - sig.t0_s, sig.volts)).blocks(
+        "/raw/teeth/crank")
     assert (blocks[0].teeth, blocks[0].missing) == (60, 2)  # detected
     st, outs = revolutions(blocks)
     valid = cat(outs, "valid")
@@ -228,14 +235,7 @@ def test_a_capture_of_four_revolutions_keeps_its_first_window(bed, tmp_path):
     i0 = int(round(0.3137 * FS))  # inside a revolution, well after the start of the run
     rows = slice(i0, i0 + int(round(0.16 * FS)))
     t = sig.t_s[rows] - sig.t_s[i0]
-    csv = tmp_path / "short.csv"
-    np.savetxt(csv, np.column_stack([t, sig.volts[rows]]), delimiter=",", header="time_s,pickup_v", comments="",
-               fmt=("%.8f", "%.6f"))
-    m = tmp_path / "wheel.toml"
-    m.write_text('[csv]\ntime_column = "time_s"\n\n[sampled.crank]\ncolumn = "pickup_v"\nfalling = true\n')
-    out = tmp_path / "short.mcap"
-    assert main(["import", str(csv), "--map", str(m), "-o", str(out), "-q"]) == 0
-    blocks = open_recording(out).blocks("/raw/teeth/crank")
+    blocks = open_recording(_import_pickup_csv(tmp_path, "short", t, sig.volts[rows])).blocks("/raw/teeth/crank")
     assert (blocks[0].teeth, blocks[0].missing) == (60, 2)  # detected
     edges = np.concatenate([b.ticks for b in blocks]).astype(np.int64) / TIMER_HZ
     tt = sig.tooth_t_s - sig.t_s[i0]
