@@ -189,6 +189,28 @@ def operating_point(metadata: dict) -> tuple[float, float]:
     return speed, _number(tp.get("load_nm"))
 
 
+def _check_same_source(derived: str | Path, prov: dict, predicted: str | Path, pred_metadata: dict) -> None:
+    """ValueError when the prediction ``predicted`` was made from another raw recording than ``derived``:
+    both provenances name a ``source_sha256`` (``predict`` copies the processed file's) and they differ.
+    Without one on either side the join's own check (a cycle and cylinder in common) is all there is."""
+    pred_prov = pred_metadata.get("provenance") if isinstance(pred_metadata, dict) else None
+    pred_prov = pred_prov if isinstance(pred_prov, dict) else {}
+    ours, theirs = prov.get("source_sha256"), pred_prov.get("source_sha256")
+    if not (isinstance(ours, str) and isinstance(theirs, str)) or ours == theirs:
+        return
+
+    def named(p: dict, sha: str) -> str:
+        src = p.get("source_recording")
+        return f"{src} (SHA-256 {sha[:12]}...)" if isinstance(src, str) else f"SHA-256 {sha[:12]}..."
+
+    made = pred_metadata.get("prediction")
+    of = made.get("recording") if isinstance(made, dict) else None
+    raise ValueError(f"{predicted}: a prediction of another recording: it was made from "
+                     f"{of + ', processed from ' if isinstance(of, str) else ''}{named(pred_prov, theirs)}, and "
+                     f"{derived} from {named(prov, ours)}; give the `crankpress predict` output of this processed "
+                     f"recording (`crankpress predict --model MODEL {derived}` writes one)")
+
+
 def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | None = None,
                 predicted: str | Path | None = None) -> pa.Table:
     """The per-cycle table of a processed recording: one row per cycle x cylinder, in cycle order.
@@ -228,10 +250,11 @@ def cycle_table(derived: str | Path, *, recording: str, source_sha256: str | Non
     reconstructed: dict[tuple[int, int], CycleMetrics] = {}
     marked: dict[str, set[int]] = {}
     if predicted is not None:
-        pred_rows, _, _, marked = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
+        pred_rows, pred_metadata, _, marked = _read_metrics(predicted, PREDICTED_CYCLES_TOPIC)
         if not pred_rows:
             raise ValueError(f"{predicted}: no reconstructed cycles (no {PREDICTED_CYCLES_TOPIC} messages); "
                              "give a `crankpress predict` output (.mcap)")
+        _check_same_source(derived, prov, predicted, pred_metadata)
         reconstructed = {(b.cycle, b.cylinder): b for b in pred_rows}
         if not measured.keys() & reconstructed.keys():
             raise ValueError(f"{predicted}: no cycle and cylinder in common with {derived}; give the "

@@ -320,6 +320,25 @@ def test_a_prediction_joins_as_reconstructed_columns(tmp_path, capsys):
             else:
                 assert row[f"reconstructed_{n}"] == getattr(b, n), (key, n)
     assert (df["reconstructed_pmax_bar"] != df["pmax_bar"]).any()  # measured and reconstructed side by side
+    # a prediction of another recording (the same cycles and cylinders, another engine run) is refused, naming
+    # both sources; the same raw recording processed again into another file is its own
+    record(SimTestBed(speed_rpm=2300, load_nm=18, cycles=26, seed=10), tmp_path / "other.mcap", progress=False)
+    process_recording(tmp_path / "other.mcap", tmp_path / "other_p.mcap", progress=False)
+    assert {(b.cycle, b.cylinder) for b in cycle_blocks(tmp_path / "other_p.mcap")} & predicted.keys()
+    capsys.readouterr()
+    assert main(["export", str(tmp_path / "other_p.mcap"), "--prediction", str(tmp_path / "pred.mcap"),
+                 "-o", str(tmp_path / "wrong.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'pred.mcap'}: a prediction of another recording" in err, err
+    assert "processed from run.mcap" in err and "from other.mcap" in err and "crankpress predict --model MODEL" in err
+    assert not (tmp_path / "wrong.parquet").exists()
+    process_recording(tmp_path / "run.mcap", tmp_path / "p_again.mcap", progress=False)
+    assert main(["export", str(tmp_path / "p_again.mcap"), "--prediction", str(tmp_path / "pred.mcap"),
+                 "-o", str(tmp_path / "again.parquet")]) == 0
+    again = pq.read_table(tmp_path / "again.parquet")
+    assert set(again.column("recording").to_pylist()) == {"p_again"}
+    first = pq.read_table(out).drop_columns(["recording"]).to_pandas()
+    assert again.drop_columns(["recording"]).to_pandas().equals(first)  # NaN where the first has NaN
 
 
 def test_the_docs_export_commands_run_as_written(files, tmp_path, monkeypatch, capsys):
