@@ -162,9 +162,13 @@ class CycleSet:
 
 
 def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
-              engine: EngineDescription | None = None) -> CycleSet:
+              engine: EngineDescription | None = None, *, pressure_only: bool = False) -> CycleSet:
     """Assemble a :class:`CycleSet` from derived blocks (as yielded by the pipeline), with the
-    recording's ``metadata`` and its ``engine`` (default: parsed from ``metadata``)."""
+    recording's ``metadata`` and its ``engine`` (default: parsed from ``metadata``).
+
+    ``pressure_only``: a recording without crank kinematics (an angle-domain import) gives its cycles
+    with ``omega_rad_s`` and ``alpha_rad_s2`` NaN, for what needs only the pressure (`plot`'s pressure
+    and p-V figures); without it such a recording is a :class:`NoKinematicsError`, as a model needs them."""
     kin: list[B.Kinematics] = []
     pressure: dict[int, B.CylinderPressure] = {}
     merged: dict[int, B.MergedPressure] = {}
@@ -183,7 +187,8 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         raise NoCyclesError("no processed cycles (no /derived/merged messages); process the recording first "
                             "(`crankpress process`)")
     src = (metadata or {}).get("source")
-    if not kin and isinstance(src, dict) and src.get("kind") == "angle_domain":
+    no_kinematics = not kin and isinstance(src, dict) and src.get("kind") == "angle_domain"
+    if no_kinematics and not pressure_only:
         raise NoKinematicsError("an angle-domain recording (pressure exported per crank angle) has no crank "
                                 "kinematics (crank speed and acceleration, what a model reconstructs pressure "
                                 "from); its per-cycle figures are in /derived/cycles (crankpress process); "
@@ -206,11 +211,14 @@ def cycle_set(derived_blocks: Iterable[object], metadata: dict | None = None,
         m = merged[k]
         theta0 = m.theta0_deg + fine_step * take.start
         g0 = int(round(theta0 / step))
-        if not kin or g0 - lo < 0 or g0 - lo + n > size:
+        if no_kinematics:  # pressure_only: the pressure's cycles, speed and acceleration not known
+            wk = ak = np.full(n, np.nan)
+        elif not kin or g0 - lo < 0 or g0 - lo + n > size:
             dropped.append((k, "kinematics do not cover the cycle"))
             continue
-        wk, ak = w[g0 - lo:g0 - lo + n], a[g0 - lo:g0 - lo + n]
-        if np.isnan(wk).any() or np.isnan(ak).any():
+        else:
+            wk, ak = w[g0 - lo:g0 - lo + n], a[g0 - lo:g0 - lo + n]
+        if not no_kinematics and (np.isnan(wk).any() or np.isnan(ak).any()):
             dropped.append((k, "kinematics missing in the cycle (excluded revolution)"))
             continue
         if k not in pressure:
@@ -341,8 +349,9 @@ class NoCyclesError(ValueError):
     """A processed recording (or a raw one) holds no cycle a model can read; the message says why."""
 
 
-def load_cycles(path: str | Path) -> CycleSet:
-    """:class:`CycleSet` of a processed recording (written by ``crankpress process``)."""
+def load_cycles(path: str | Path, *, pressure_only: bool = False) -> CycleSet:
+    """:class:`CycleSet` of a processed recording (written by ``crankpress process``); ``pressure_only``:
+    an angle-domain import's cycles too, their speed and acceleration NaN (:func:`cycle_set`)."""
     from ..recording.reader import open_recording
 
     rec = open_recording(path)
@@ -354,7 +363,7 @@ def load_cycles(path: str | Path) -> CycleSet:
                             f"predicted from{f' ({source})' if isinstance(source, str) else ''}")
     topics = ["/derived/kinematics", "/derived/pressure", "/derived/merged", "/derived/cycles"]
     try:
-        return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata)
+        return cycle_set((b for _, _, b in rec.iter_messages(topics)), rec.metadata, pressure_only=pressure_only)
     except (NoKinematicsError, NoCyclesError) as exc:  # they say what the recording is and what to do
         raise type(exc)(f"{path}: {exc}") from None
     except ValueError as exc:

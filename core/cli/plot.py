@@ -5,7 +5,8 @@ The file is read here through the project's readers (:func:`~crankpress.recordin
 the calibration tables' ``load``) and its arrays are handed to :mod:`crankpress.viz.plot`, the only
 module that imports matplotlib. What a file can give depends on its kind (:data:`WHATS`): a raw
 recording its speed from the encoder edges, a processed one its pressures, speed, p-V diagram and
-per-cycle figures, a predicted one (``crankpress predict``) its reconstruction, a calibration table
+per-cycle figures (an angle-domain import all but the speed; one processed without cylinder pressure
+its speed only), a predicted one (``crankpress predict``) its reconstruction, a calibration table
 its mark errors.
 """
 
@@ -41,6 +42,7 @@ if TYPE_CHECKING:
 WHATS = {
     "raw": ("speed",),
     "processed": ("pressure", "speed", "pv", "cycles", "heat-release", "dp-dtheta", "scatter"),
+    "kinematics": ("speed",),  # processed without cylinder pressure: its crank speed only
     "predicted": ("reconstruction", "pressure", "cycles"),
     "calibration": ("calibration",),
 }
@@ -114,7 +116,8 @@ def _wrapped(text: str, first: str = "", rest: str = "") -> list[str]:
 
 def file_kind(path: Path) -> tuple[str, Recording | None]:
     """``("calibration", None)`` for a .json file, else the recording opened and its kind:
-    ``predicted`` (it has ``/model/merged``), ``processed`` (``/derived/merged``) or ``raw``."""
+    ``predicted`` (it has ``/model/merged``), ``processed`` (``/derived/merged``), ``kinematics``
+    (processed without cylinder pressure: ``/derived/kinematics`` only) or ``raw``."""
     if path.suffix.lower() == ".json":
         return "calibration", None
     from ..recording.info import PREDICTED_MERGED_TOPIC
@@ -126,6 +129,8 @@ def file_kind(path: Path) -> tuple[str, Recording | None]:
         return "predicted", rec
     if "/derived/merged" in topics:
         return "processed", rec
+    if "/derived/kinematics" in topics:
+        return "kinematics", rec
     return "raw", rec
 
 
@@ -341,8 +346,15 @@ def processed_plot(what: str, path: Path, rec: Recording, args: argparse.Namespa
             return V.cycles_figure(pc.cycles, figures, [pc.cylinders[c] for c in cols], title=title, source="measured",
                                    flagged=flagged)
         return V.scatter_figure(figures, [pc.cylinders[c] for c in cols], title=title, flagged=flagged)
-    cs = load_cycles(path)
-    point = operating_point(cs.metadata, float(speed_over_angle_rpm(cs.omega_rad_s.ravel())))
+    src = rec.metadata.get("source") if isinstance(rec.metadata, dict) else None
+    if what == "speed" and isinstance(src, dict) and src.get("kind") == "angle_domain" \
+            and "/derived/kinematics" not in {t.topic for t in rec.topics()}:
+        can = ", ".join(f"--what {w}" for w in WHATS["processed"] if w != "speed")
+        raise ValueError(f"--what speed: {path} is an angle-domain import (pressure per crank angle), which has no "
+                         f"crank speed; use {can}")
+    cs = load_cycles(path, pressure_only=True)  # an angle-domain import's pressure too (its speed NaN)
+    measured = float(speed_over_angle_rpm(cs.omega_rad_s.ravel()))
+    point = operating_point(cs.metadata, measured if np.isfinite(measured) else None)
     count = 1 if what == "pv" else args.count
     shown = shown_cycles(cs.cycles, args.cycle, count, path)
     if what in ("heat-release", "dp-dtheta"):
@@ -367,6 +379,41 @@ def processed_plot(what: str, path: Path, rec: Recording, args: argparse.Namespa
     volume_cm3 = geo.cylinder_volume_m3(local) * 1e6
     return V.pv_figure(volume_cm3, cs.pressure_bar[row, :, col], label=f"cylinder {cylinder}",
                        title=_title(path, point, f"{shown.detail}, cylinder {cylinder}"))
+
+
+def kinematics_speed_plot(rec: Recording, path: Path, args: argparse.Namespace) -> Figure:
+    """The crank speed of a recording processed without cylinder pressure (an encoder, tooth wheel or CAN
+    tooth log: ``/derived/kinematics`` only) against the crank angle of each shown engine cycle: cycle ``k``
+    is ``720 k`` to ``720 k + 720`` deg of the file's frame, the cycles its kinematics cover whole."""
+    import numpy as np
+
+    from ..conventions import CYCLE_DEG, rad_s_to_rpm, speed_over_angle_rpm
+    from ..process.dataset import kinematics_on_grid
+    from ..recording import blocks as B
+    from ..viz import plot as V
+
+    kin = [b for b in rec.blocks("/derived/kinematics") if isinstance(b, B.Kinematics) and len(b)]
+    if not kin:
+        raise ValueError(f"{path}: its /derived/kinematics holds no sample; process its raw recording again "
+                         "(`crankpress process`)")
+    step = max(float(b.step_deg) for b in kin)
+    lo, w, _ = kinematics_on_grid(kin, step)
+    per_cycle = int(round(CYCLE_DEG / step))
+    first, last = -(-lo // per_cycle), (lo + len(w)) // per_cycle - 1
+    complete = [k for k in range(first, last + 1)
+                if np.isfinite(w[k * per_cycle - lo:(k + 1) * per_cycle - lo]).all()]
+    if not complete:
+        raise ValueError(f"{path}: its crank kinematics cover no whole engine cycle (720 deg without an excluded "
+                         "revolution); `crankpress info` shows what the processing excluded")
+    shown = shown_cycles(np.array(complete), args.cycle, args.count, path)
+    segs = [w[int(k) * per_cycle - lo:(int(k) + 1) * per_cycle - lo] for k in shown.cycles]
+    lines = [(f"cycle {int(k)}", step * np.arange(per_cycle), np.asarray(rad_s_to_rpm(seg)))
+             for k, seg in zip(shown.cycles, segs, strict=True)]
+    frame = (rec.metadata.get("provenance") or {}).get("frame") if isinstance(rec.metadata, dict) else None
+    xlabel = f"crank angle (deg, {frame})" if isinstance(frame, str) else "crank angle (deg)"
+    measured = float(speed_over_angle_rpm(np.concatenate(segs)))
+    detail = f"{shown.detail}, no cylinder pressure"
+    return V.speed_figure([(lines, xlabel)], title=_title(path, operating_point(rec.metadata, measured), detail))
 
 
 @dataclass(frozen=True)
@@ -633,6 +680,8 @@ def plot_figure(path: Path, args: argparse.Namespace,
         return what, raw_speed_plot(rec, path)
     if kind == "processed":
         return what, processed_plot(what, path, rec, args)
+    if kind == "kinematics":
+        return what, kinematics_speed_plot(rec, path, args)
     return what, predicted_plot(what, path, rec, args)
 
 

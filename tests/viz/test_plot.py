@@ -127,7 +127,7 @@ def test_a_figure_the_file_cannot_give_names_those_it_can(files, tmp_path, capsy
             assert all(f"--what {w}" in err for w in WHATS[key]), err
             assert not out.exists()
             refused += 1
-    assert refused == 4 * len(WHAT_HELP) - sum(len(w) for w in WHATS.values())
+    assert refused == sum(len(WHAT_HELP) - len(WHATS[k]) for k in ("calibration", "raw", "processed", "predicted"))
 
 
 @pytest.mark.slow
