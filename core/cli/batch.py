@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .options import add_adc_clock_option, add_command, add_input, add_quiet
+from .options import POSITIVE_INT, add_adc_clock_option, add_command, add_input, add_quiet
 
 __all__ = ["add_batch", "run_batch_cmd", "expand_inputs", "warm_worker", "COMMANDS"]
 
@@ -62,9 +62,11 @@ def add_batch(sub: argparse._SubParsersAction) -> None:
 
     add_model_option(p, "also predict every recording with this model (`crankpress train`): <name>_pred.mcap and "
                         "the table's reconstructed_* columns", required=False)
-    p.add_argument("--scheduler", default="local", metavar="WHERE",
+    p.add_argument("--scheduler", default=None, metavar="WHERE",
                    help="local (default: a cluster on this machine, one worker a usable core), local:N (N workers), "
                         "or tcp://HOST:PORT of a running `dask scheduler`")
+    p.add_argument("--jobs", type=POSITIVE_INT, default=None, metavar="N",
+                   help="N workers on this machine, as `study --jobs`: the same as --scheduler local:N")
     add_adc_clock_option(p)
     p.add_argument("--force", action="store_true", help="redo every recording, also those up to date")
     add_quiet(p, "no progress bar")
@@ -132,6 +134,14 @@ def run_batch_cmd(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: a file; give a folder (created if missing)")
+    if args.jobs is not None:
+        if args.scheduler is not None and args.scheduler != f"local:{args.jobs}":
+            raise ValueError(f"--jobs {args.jobs}: the workers of a cluster on this machine, and --scheduler "
+                             f"{args.scheduler} says where else they are; give one of them (--jobs N is --scheduler "
+                             "local:N)")
+        args.scheduler = f"local:{args.jobs}"
+    elif args.scheduler is None:
+        args.scheduler = "local"
     inputs = expand_inputs(args.patterns, out)
     from ..progress import files_phrase
 

@@ -38,6 +38,8 @@ def test_patterns_expand_recursively_once_each_and_leave_out_the_output_folder(t
     (lambda d: (d / "runs").mkdir(), ["{d}/runs", "--out", "{d}/out"], "a folder; give the recordings in it"),
     (lambda d: _touch(d / "r.mcap"), ["{d}/r.mcap", "--out", "{d}/out", "--scheduler", "local:0"],
      "--scheduler local:0: not a scheduler"),
+    (lambda d: _touch(d / "r.mcap"), ["{d}/r.mcap", "--out", "{d}/out", "--jobs", "2", "--scheduler", "tcp://h:8786"],
+     "--jobs 2: the workers of a cluster on this machine, and --scheduler tcp://h:8786 says where else they are"),
 ])
 def test_errors_name_the_option_and_say_what_to_do(tmp_path, capsys, make, argv, says):
     make(tmp_path)
@@ -108,3 +110,19 @@ def test_a_read_only_out_folder_is_refused_before_the_cluster_starts(tmp_path, r
     assert "failed:" not in captured.out
     assert sorted(p.name for p in read_only_folder.iterdir()) == []
     assert elapsed_s < 5.0 * load_factor()  # no cluster was started (it takes 5-20 s here)
+
+
+@pytest.mark.slow
+def test_jobs_is_a_local_cluster_of_that_many_workers(tmp_path, capsys):
+    """`batch --jobs 2`, as `study --jobs`: the same as --scheduler local:2 (it had been an unrecognised argument)."""
+    from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.testbed import SimTestBed
+
+    for i, rpm in enumerate((1200, 2400)):
+        record(SimTestBed(speed_rpm=rpm, load_nm=10, cycles=4, seed=i), tmp_path / "runs" / f"r{rpm}.mcap",
+               progress=False)
+    assert main(["batch", f"{tmp_path}/runs/*.mcap", "--out", str(tmp_path / "out"), "--jobs", "2", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "batch of 2 recordings on 2 workers (local:2)" in out and "processed 2" in out, out
+    assert sorted(p.parent.name for p in (tmp_path / "out" / "cycles").glob("*/part-0.parquet")) == \
+        ["recording=r1200", "recording=r2400"]
