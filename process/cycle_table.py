@@ -22,6 +22,7 @@ angle); :func:`write_table` writes either table as one Parquet or CSV file (``cr
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import math
 import os
@@ -78,7 +79,12 @@ TRACE_COLUMNS = {"recording": (pa.string(), ""), "cycle": (pa.int64(), ""), "cyl
 #: Engine cycles per record batch of :func:`trace_batches` (a 0.1 deg grid: 7200 rows a cylinder and cycle).
 TRACE_BATCH_CYCLES = 32
 #: The file formats of :func:`write_table` (their suffixes: :class:`~crankpress.recording.output.OutputKind`).
-TABLE_FORMATS = ("parquet", "csv")
+TABLE_FORMATS = ("parquet", "csv", "xlsx")
+#: Rows of an Excel sheet below its header line (the format's limit, 2**20 rows in all).
+XLSX_MAX_ROWS = 2**20 - 1
+#: An undefined figure (NaN) in an Excel workbook: the error value Excel's charts and functions leave out
+#: (pandas.read_excel reads it as NaN); a missing value (null) is an empty cell.
+XLSX_NAN = "#N/A"
 #: The failures table of a batch, beside ``cycles/``.
 FAILURES_NAME = "failures.parquet"
 #: What to do with a ``crankpress predict`` output given as the processed recording (:func:`missing_data`).
@@ -460,12 +466,54 @@ def trace_table(derived: str | Path, *, recording: str) -> pa.Table:
     return pa.Table.from_batches(list(trace_batches(derived, recording=recording)), schema=trace_schema())
 
 
+def _write_xlsx(batches: Iterable[pa.RecordBatch], schema: pa.Schema, path: Path, sheet: str, output: Path) -> None:
+    """``batches`` as one sheet ``sheet`` of an Excel workbook at ``path``, the temporary file of ``output``
+    (openpyxl's write-only mode, a row at a time): a header line of the column names, then the values,
+    floats to 16 significant digits (openpyxl's ``%.16g``: within half a unit of the 16th digit, Excel
+    shows 15; the Parquet and CSV exports keep every bit), NaN as :data:`XLSX_NAN`, null an empty cell.
+
+    Raises
+    ------
+    ValueError
+        More rows than a sheet holds (:data:`XLSX_MAX_ROWS`): says to write CSV or Parquet.
+    """
+    try:
+        import openpyxl  # type: ignore[import-untyped]
+    except ImportError:
+        raise ValueError(f"-o {output}: writing .xlsx needs openpyxl: pip install 'crankpress[xlsx]' (or write "
+                         "--format csv, which Excel opens)") from None
+    wb = openpyxl.Workbook(write_only=True)
+    ws = wb.create_sheet(sheet)
+    ws.append(schema.names)
+    rows = 0
+    try:
+        for b in batches:
+            rows += b.num_rows
+            if rows > XLSX_MAX_ROWS:
+                raise ValueError(f"-o {output}: more than the {XLSX_MAX_ROWS} rows an Excel sheet holds below its "
+                                 "header; write --format csv or parquet (pandas, polars, DuckDB read them whole)")
+            columns = [c.to_pylist() for c in b.columns]
+            for row in zip(*columns, strict=True):
+                ws.append([XLSX_NAN if isinstance(v, float) and math.isnan(v) else v for v in row])
+    except BaseException:  # end the sheet's writer and remove its temporary file (openpyxl's own, not ours)
+        with contextlib.suppress(Exception):
+            ws.close()
+        sheet_file = getattr(getattr(ws, "_writer", None), "out", None)
+        if isinstance(sheet_file, str):
+            with contextlib.suppress(OSError):
+                os.remove(sheet_file)
+        raise
+    wb.save(path)
+
+
 def write_table(table: pa.Table | Iterable[pa.RecordBatch], path: str | Path, *, fmt: str,
-                schema: pa.Schema | None = None, inputs: Iterable[str | Path] = (), overwrite: bool = False) -> Path:
+                schema: pa.Schema | None = None, inputs: Iterable[str | Path] = (), overwrite: bool = False,
+                sheet: str = "table") -> Path:
     """Write ``table`` (a table, or record batches of ``schema``) as one file of format ``fmt``
     (:data:`TABLE_FORMATS`: Parquet with its schema, units and version; CSV with a header line, NaN
-    as ``nan``, a missing value empty) at ``path``, a batch at a time, atomically and never over an
-    input or, without ``overwrite``, an existing file."""
+    as ``nan``, a missing value empty; an Excel workbook of one sheet ``sheet``, NaN as ``#N/A``, a
+    missing value empty: :func:`_write_xlsx`) at ``path``, a batch at a time, atomically and never over
+    an input or, without ``overwrite``, an existing file."""
     from ..recording.output import OutputKind, atomic_output
 
     if fmt not in TABLE_FORMATS:
@@ -476,9 +524,11 @@ def write_table(table: pa.Table | Iterable[pa.RecordBatch], path: str | Path, *,
         raise TypeError("write_table: record batches need their schema")
     else:
         batches = table
-    what = OutputKind.PARQUET if fmt == "parquet" else OutputKind.CSV
+    what = {"parquet": OutputKind.PARQUET, "csv": OutputKind.CSV, "xlsx": OutputKind.XLSX}[fmt]
     with atomic_output(path, inputs=inputs, overwrite=overwrite, what=what) as tmp:
-        if fmt == "parquet":
+        if fmt == "xlsx":
+            _write_xlsx(batches, schema, Path(tmp), sheet, Path(path))
+        elif fmt == "parquet":
             with pq.ParquetWriter(tmp, schema) as writer:
                 for b in batches:
                     writer.write_batch(b)

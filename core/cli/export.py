@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from ..recording.output import OutputKind
 
 #: ``--format`` choices, and the suffix of each (its OutputKind's: ``.parquet``, ``.csv``, ``.mf4``).
-FORMATS = ("parquet", "csv", "mdf4")
+FORMATS = ("parquet", "csv", "xlsx", "mdf4")
 #: ``--format`` when neither it nor ``-o``'s suffix says.
 DEFAULT_FORMAT = "parquet"
 #: ``--what`` choices of Parquet and CSV, and the default name's tag of each
@@ -30,9 +30,10 @@ WHAT_TAGS = {"cycles": "_cycles", "traces": "_traces"}
 def add_export(sub: argparse._SubParsersAction) -> None:
     p = add_command(
         sub, "export", run_export,
-        help="write a recording as MDF4, or a processed recording's per-cycle table or traces as Parquet or CSV",
+        help="write a recording as MDF4, or a processed recording's per-cycle table or traces as Parquet, CSV "
+             "or an Excel workbook",
         description=(
-            "Write a recording in a format the test bed's tools read. --format parquet or csv: a "
+            "Write a recording in a format the test bed's tools read. --format parquet, csv or xlsx: a "
             "processed recording's per-cycle table (--what cycles: one row per cycle and cylinder, "
             "every figure of /derived/cycles, the operating point and the source's SHA-256; with "
             "--prediction the reconstructed figures beside the measured) or its angle-domain traces "
@@ -47,24 +48,27 @@ def add_export(sub: argparse._SubParsersAction) -> None:
             "  crankpress export recordings/nominal_processed.mcap -o nominal_cycles.parquet\n"
             "  crankpress export run_processed.mcap --format csv --what traces -o run_traces.csv\n"
             "  crankpress export run_processed.mcap --prediction run_pred.mcap -o run_cycles.parquet\n"
+            "  crankpress export run_processed.mcap -o run_cycles.xlsx\n"
             "  crankpress export run_processed.mcap --format mdf4 -o run.mf4"
         ),
     )
-    add_input(p, "file", expects="a .mcap recording (processed, for parquet and csv)",
-              help="recording (.mcap; processed by `crankpress process` for parquet and csv)")
+    add_input(p, "file", expects="a .mcap recording (processed, for parquet, csv and xlsx)",
+              help="recording (.mcap; processed by `crankpress process` for parquet, csv and xlsx)")
     suffixes = [_kind(f).suffix for f in FORMATS]
     p.add_argument("--format", choices=FORMATS, default=None,
                    help=f"file format (default: the one -o's suffix names, {', '.join(suffixes[:-1])} or "
                         f"{suffixes[-1]}; {DEFAULT_FORMAT} without -o); a suffix of another format is refused")
     p.add_argument("--what", choices=tuple(WHAT_TAGS), default=None,
-                   help="parquet and csv: the per-cycle table (cycles, the default) or the traces in long form")
+                   help="parquet, csv and xlsx: the per-cycle table (cycles, the default) or the traces in long "
+                        "form (xlsx: up to the 1048575 rows of a sheet)")
     add_input(p, "--prediction", expects="a `crankpress predict` output (.mcap)", default=None, metavar="PRED",
-              help="parquet and csv, --what cycles: a `crankpress predict` output of FILE; its figures join "
+              help="parquet, csv and xlsx, --what cycles: a `crankpress predict` output of FILE; its figures join "
                    "as reconstructed_<figure>")
     from ..recording.output import OutputKind
 
     add_output(p, f"output file ({beside_input(OutputKind.PARQUET, WHAT_TAGS['cycles'], 'x_processed.mcap')}; "
-                  f"{WHAT_TAGS['traces']}.parquet with --what traces, .csv with --format csv, "
+                  f"{WHAT_TAGS['traces']}.parquet with --what traces, .csv with --format csv, .xlsx with --format "
+                  "xlsx, "
                   f"{OutputKind.MDF4.suffix} with --format mdf4)")
     add_overwrite(p)
 
@@ -72,7 +76,7 @@ def add_export(sub: argparse._SubParsersAction) -> None:
 def _kind(fmt: str) -> OutputKind:
     from ..recording.output import OutputKind
 
-    return {"parquet": OutputKind.PARQUET, "csv": OutputKind.CSV, "mdf4": OutputKind.MDF4}[fmt]
+    return {"parquet": OutputKind.PARQUET, "csv": OutputKind.CSV, "xlsx": OutputKind.XLSX, "mdf4": OutputKind.MDF4}[fmt]
 
 
 def output_format(fmt: str | None, output: Path | None) -> str:
@@ -107,7 +111,7 @@ def run_export(args: argparse.Namespace) -> int:
         for flag, value in (("--what", args.what), ("--prediction", args.prediction)):
             if value is not None:
                 raise ValueError(f"{flag}: an MDF4 file holds the whole recording (its traces, figures and "
-                                 f"metadata); leave {flag} out, or choose --format parquet or csv")
+                                 f"metadata); leave {flag} out, or choose --format parquet, csv or xlsx")
         out = output_or_default(args, args.file, OutputKind.MDF4)
         from ..process.mdf_export import export_mdf4
 
@@ -128,7 +132,7 @@ def run_export(args: argparse.Namespace) -> int:
     name = recording_key(Path(args.file), Path(args.file).parent)
     if what == "cycles":
         table = cycle_table(args.file, recording=name, predicted=args.prediction)
-        write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite)
+        write_table(table, out, fmt=args.format, inputs=inputs, overwrite=args.overwrite, sheet=what)
         print(f"wrote {out}: {table.num_rows} rows (cycle x cylinder), {table.num_columns} columns")
         return 0
     counted = [0]
@@ -140,7 +144,7 @@ def run_export(args: argparse.Namespace) -> int:
 
     schema = trace_schema()
     write_table(counting(trace_batches(args.file, recording=name)), out, fmt=args.format, schema=schema,
-                inputs=inputs, overwrite=args.overwrite)
+                inputs=inputs, overwrite=args.overwrite, sheet=what)
     print(f"wrote {out}: {counted[0]} rows (cycle x cylinder x crank angle), {len(schema)} columns")
     return 0
 

@@ -95,6 +95,7 @@ class OutputKind(enum.Enum):
     PARQUET = ("a Parquet table", ".parquet")
     CSV = ("a CSV table", ".csv")
     MDF4 = ("an MDF4 file", ".mf4")
+    XLSX = ("an Excel workbook", ".xlsx")
 
     def __init__(self, words: str, suffix: str) -> None:
         self.words = words

@@ -263,11 +263,12 @@ def test_a_suffix_of_another_format_is_refused_and_gives_the_format_without_it(f
     for fmt, name, said in (("parquet", "x.csv", "name it x.parquet, or pass --format csv"),
                             ("csv", "x.parquet", "name it x.csv, or pass --format parquet"),
                             ("mdf4", "x.csv", "name it x.mf4, or pass --format csv"),
-                            ("parquet", "x.MF4", "name it x.parquet, or pass --format mdf4")):
+                            ("parquet", "x.MF4", "name it x.parquet, or pass --format mdf4"),
+                            ("xlsx", "x.csv", "name it x.xlsx, or pass --format csv")):
         assert main(["export", src, "--format", fmt, "-o", str(tmp_path / name)]) == 2
         assert f"-o {tmp_path / name}: --format {fmt} writes " in (err := capsys.readouterr().err) and said in err
     assert main(["export", src, "-o", str(tmp_path / "z.dat")]) == 2
-    assert "its suffix names no format of export; name a .parquet, .csv or .mf4 file, or pass --format" in \
+    assert "its suffix names no format of export; name a .parquet, .csv, .xlsx or .mf4 file, or pass --format" in \
         capsys.readouterr().err
     assert not list(tmp_path.iterdir())  # nothing written
     n = len(cycle_blocks(files["default"]))
@@ -278,6 +279,8 @@ def test_a_suffix_of_another_format_is_refused_and_gives_the_format_without_it(f
     assert pq.read_table(tmp_path / "c.parquet").num_rows == n
     assert main(["export", src, "-o", str(tmp_path / "c.mf4")]) == 0
     assert (tmp_path / "c.mf4").read_bytes()[:3] == b"MDF"
+    assert main(["export", src, "-o", str(tmp_path / "c.xlsx")]) == 0
+    assert pd.read_excel(tmp_path / "c.xlsx", sheet_name="cycles").shape[0] == n
     assert main(["export", src, "--format", "csv", "-o", str(tmp_path / "c.txt")]) == 0  # no format's suffix
     assert pcsv.read_csv(tmp_path / "c.txt").num_rows == n
 
@@ -357,3 +360,57 @@ def test_the_docs_export_commands_run_as_written(files, tmp_path, monkeypatch, c
         assert main(argv) == 0, line
         out = Path(argv[argv.index("-o") + 1])
         assert out.stat().st_size > 0 and str(out) in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case, what", [("e4", "cycles"), ("angle", "cycles"), ("teeth", "traces"),
+                                        ("angle", "traces")])
+def test_an_excel_workbook_holds_the_parquet_tables_values(files, tmp_path, case, what, capsys):
+    """`--format xlsx` (or `-o x.xlsx`): one sheet named --what, a header line of the column names, every value
+    of the Parquet export: floats to 16 significant digits (openpyxl writes them `%.16g`: half a unit of the
+    16th digit, 5e-16 relative, and the read's own rounding, 1.1e-16; Excel shows 15), NaN as Excel's #N/A
+    (pandas.read_excel: NaN), a null an empty cell."""
+    import openpyxl
+
+    pq_out, xl_out = tmp_path / "t.parquet", tmp_path / f"{case}_{what}.xlsx"
+    assert main(["export", str(files[case]), "--what", what, "-o", str(pq_out)]) == 0
+    assert main(["export", str(files[case]), "--what", what, "-o", str(xl_out)]) == 0
+    assert f"wrote {xl_out}" in capsys.readouterr().out
+    want = pq.read_table(pq_out)
+    wb = openpyxl.load_workbook(xl_out, read_only=True)
+    assert wb.sheetnames == [what]
+    rows = list(wb[what].iter_rows(values_only=True))
+    assert list(rows[0]) == want.column_names and len(rows) - 1 == want.num_rows > 0
+    nans = 0
+    for name, col in zip(want.column_names, zip(*rows[1:], strict=True), strict=True):
+        ref = want.column(name).to_pylist()
+        kind = want.schema.field(name).type
+        for got, w in zip(col, ref, strict=True):
+            if w is None:
+                assert got is None, (name, got)
+            elif kind == pa.float64() and np.isnan(w):
+                assert got == "#N/A", (name, got)
+                nans += 1
+            elif kind == pa.float64():
+                assert abs(got - w) <= 6.2e-16 * abs(w), (name, got, w)
+            else:
+                assert got == w and type(got) is type(w), (name, got, w)
+    if case == "angle" and what == "traces":
+        assert nans == 2 * want.num_rows  # no crank kinematics: speed and acceleration NaN on every row
+    df = pd.read_excel(xl_out, sheet_name=what)
+    assert df["pressure_bar" if what == "traces" else "pmax_bar"].notna().all()
+    if nans:
+        assert int(df.isna().sum().sum()) >= nans
+
+
+def test_an_excel_sheet_is_refused_past_its_rows(tmp_path):
+    """More rows than a sheet holds (2**20 with the header): refused before a row is written, saying to write
+    CSV or Parquet; no file, no temporary file left."""
+    from crankpress.process.cycle_table import XLSX_MAX_ROWS, write_table
+
+    table = pa.table({"theta_deg": pa.array(np.arange(XLSX_MAX_ROWS + 1, dtype=np.float64))})
+    with pytest.raises(ValueError, match=r"big\.xlsx: more than the 1048575 rows an Excel sheet holds .*--format "
+                                         r"csv or parquet"):
+        write_table(table, tmp_path / "big.xlsx", fmt="xlsx")
+    assert not list(tmp_path.iterdir())
+    write_table(table.slice(0, XLSX_MAX_ROWS - 1_000_000), tmp_path / "ok.xlsx", fmt="xlsx")
+    assert (tmp_path / "ok.xlsx").stat().st_size > 0
