@@ -121,6 +121,7 @@ class BatchSummary:
     workers: int = 0
     scheduler: str = ""
     notes: dict = field(default_factory=dict)  # warning line -> how many recordings had it
+    noted: dict = field(default_factory=dict)  # warning line -> the keys (table's `recording`) of those that had it
     peak_rss_mb: float = 0.0  # the largest peak resident memory a worker reported, MB
     rows: int = 0  # rows written into the campaign table this run
     same_file: list = field(default_factory=list)  # tuples of the inputs (2 or more) that are one file's bytes
@@ -562,6 +563,7 @@ def run_batch(inputs: Sequence[Path], out: Path, *, encoder: Path | None = None,
                         summary.stored_warnings.append((job.derived, res.stored_warnings, res.status == "skipped"))
                     for n in res.notes:
                         summary.notes[n] = summary.notes.get(n, 0) + 1
+                        summary.noted.setdefault(n, []).append(job.key)
                     summary.peak_rss_mb = max(summary.peak_rss_mb, res.peak_rss_mb)
                 else:
                     reason = _reason(future, job.src, debug)
@@ -678,6 +680,11 @@ def _remove_partition(out: Path, key: str) -> None:
         part.parent.rmdir()
 
 
+#: The recordings a warning of the summary names (their table keys) before "and N more": a warning of a few
+#: recordings is one to look up, of many a pattern, whose first names are enough to start from.
+NAMED_NOTES = 3
+
+
 def format_batch_summary(s: BatchSummary, out: Path) -> str:
     """The readable end of a batch: counts, wall time, throughput, the time a recording took in a worker,
     the warnings (each once, with how many recordings had it), and every failure with its reason."""
@@ -698,7 +705,11 @@ def format_batch_summary(s: BatchSummary, out: Path) -> str:
     if s.peak_rss_mb:
         lines.append(f"  peak memory of a worker {s.peak_rss_mb:.0f} MB")
     for note, n in sorted(s.notes.items(), key=lambda kv: -kv[1]):
-        lines.append(f"  {n} of {plural(len(s.processed), 'recording')}: {note}")
+        keys = sorted(s.noted.get(note, ()))
+        which = "" if not keys or len(keys) == len(s.processed) else \
+            " (" + ", ".join(keys[:NAMED_NOTES]) + (f" and {len(keys) - NAMED_NOTES} more" if len(keys) > NAMED_NOTES
+                                                    else "") + ")"
+        lines.append(f"  {n} of {plural(len(s.processed), 'recording')}{which}: {note}")
     if s.stored_warnings:
         lines.append("  warnings of a recording's run, stored in its derived file (`crankpress info FILE` shows "
                      "them):")

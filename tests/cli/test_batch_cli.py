@@ -113,16 +113,24 @@ def test_a_read_only_out_folder_is_refused_before_the_cluster_starts(tmp_path, r
 
 
 @pytest.mark.slow
-def test_jobs_is_a_local_cluster_of_that_many_workers(tmp_path, capsys):
-    """`batch --jobs 2`, as `study --jobs`: the same as --scheduler local:2 (it had been an unrecognised argument)."""
+def test_jobs_is_a_local_cluster_of_that_many_workers_and_a_warning_names_its_recordings(tmp_path, capsys):
+    """`batch --jobs 2`, as `study --jobs`: the same as --scheduler local:2 (it had been an unrecognised argument).
+    A warning of some of the recordings names them by their `recording` key, the first 3 and how many more (it
+    had said "4 of 6 recordings: warning: ..." without which); one of every recording names none."""
     from crankpress.acquire.capture import record
+    from crankpress.acquire.sim.teeth_source import SimTeethSource
     from crankpress.acquire.sim.testbed import SimTestBed
 
     for i, rpm in enumerate((1200, 2400)):
         record(SimTestBed(speed_rpm=rpm, load_nm=10, cycles=4, seed=i), tmp_path / "runs" / f"r{rpm}.mcap",
                progress=False)
+    for i, rpm in enumerate((1500, 2000, 2500, 3000)):
+        record(SimTeethSource(SimTestBed(speed_rpm=rpm, load_nm=15, cycles=4, seed=i)),
+               tmp_path / "runs" / f"t{rpm}.mcap", progress=False)
     assert main(["batch", f"{tmp_path}/runs/*.mcap", "--out", str(tmp_path / "out"), "--jobs", "2", "-q"]) == 0
     out = capsys.readouterr().out
-    assert "batch of 2 recordings on 2 workers (local:2)" in out and "processed 2" in out, out
+    assert "batch of 6 recordings on 2 workers (local:2)" in out and "processed 6" in out, out
     assert sorted(p.parent.name for p in (tmp_path / "out" / "cycles").glob("*/part-0.parquet")) == \
-        ["recording=r1200", "recording=r2400"]
+        [f"recording={k}" for k in ("r1200", "r2400", "t1500", "t2000", "t2500", "t3000")]
+    said = " ".join(out.split())  # the summary's lines wrapped
+    assert "4 of 6 recordings (t1500, t2000, t2500 and 1 more): warning: no --tooth-calibration" in said, out
