@@ -228,7 +228,7 @@ def test_every_numeric_option_of_every_command_refuses_nan(capsys):
             err = capsys.readouterr().err
             assert f"argument {flag}: " in err, (name, flag, err)
             checked.append(f"{name} {flag}")
-    assert len(checked) == 55, checked  # a new numeric option joins the list (process, tdc, batch --adc-clock-ppm)
+    assert len(checked) == 56, checked  # a new numeric option joins the list (batch --jobs the last)
 
 
 def test_record_refuses_coast_down_with_motored(tmp_path, capsys):
