@@ -144,6 +144,10 @@ class OutputIsInputError(ValueError):
     """The output is the same file as one of the command's inputs."""
 
 
+class OutputFolderError(ValueError):
+    """The output's folder cannot be made: a file of that name is in the way."""
+
+
 class NotARegularFileError(ValueError):
     """The output exists and is a device, a FIFO or a socket: crankpress writes only regular files."""
 
@@ -338,7 +342,15 @@ class AtomicOutput:
         import secrets  # here, not at import: random and hashlib are 20 ms of every --help
 
         folder = self.path.parent
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError) as exc:  # a file where a folder of the path should be
+            blocking = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), exc.filename)
+            raise OutputFolderError(f"{self.path}: its folder cannot be made: {blocking} is a file, not a folder; "
+                                    "give the output another folder (or move that file away)") from None
+        except OSError as exc:  # named by the output, not by a folder on its way
+            raise type(exc)(exc.errno, f"{exc.strerror} (making the folder {exc.filename or folder})",
+                            str(self.path)) from None
         hidden = self.keep_partial_as is None  # a live recording's is found after a kill
         name_max = _name_max(folder)
         while True:
@@ -347,6 +359,8 @@ class AtomicOutput:
                 fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
             except FileExistsError:
                 continue
+            except OSError as exc:  # named by the output, not by its temporary file
+                raise type(exc)(exc.errno, f"{exc.strerror} (creating a file in {folder})", str(self.path)) from None
             os.close(fd)
             self.temp_path = tmp
             return tmp
