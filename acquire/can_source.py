@@ -20,7 +20,10 @@ from ..number_format import number
 from ..recording.info import RecordingKind
 from ..wheel import Wheel, WheelError, parse_wheel
 from .can_frames import FrameLayout
-from .sources import DURATION_S, Option, Source, SourceError
+from .sources import DURATION_S, Option, Source, SourceError, SourceRefused
+
+#: How long a stream not seen within the start time-out listens to the whole bus for its identifiers, s.
+SURVEY_S = 1.0
 
 __all__ = ["CanToothSource", "STREAM_OPTIONS", "layout_from_args"]
 
@@ -197,10 +200,7 @@ class CanToothSource(Source):
                 now = time.monotonic()
                 if msg is None:
                     if last is None and now - started > self.start_timeout_s:
-                        raise SourceError(
-                            f"no tooth-stream frame (ids 0x{self.layout.tooth_id:X}/"
-                            f"0x{self.layout.status_id:X}) within {self.start_timeout_s:g} s "
-                            f"on {self.interface}:{self.channel}")
+                        self._refuse_silence()
                     if last is not None and now - last > self.idle_timeout_s:
                         break
                     continue
@@ -211,6 +211,35 @@ class CanToothSource(Source):
         except KeyboardInterrupt:  # finish the recording cleanly
             pass
         yield from check.finish(dec.finish())
+
+    def _refuse_silence(self) -> None:
+        """Raise the error of a stream not seen within the start time-out. The bus's filters pass the
+        stream's two identifiers only, so it then listens to the whole bus for up to
+        :data:`SURVEY_S` s: a silent bus is a :class:`SourceError`, one carrying other identifiers a
+        :class:`SourceRefused` that names them (a wrong ``--tooth-id``, ``--status-id`` or
+        ``--extended-id``)."""
+        import collections
+
+        lay = self.layout
+        what = (f"no tooth-stream frame ({'29' if lay.extended else '11'}-bit ids 0x{lay.tooth_id:X}/"
+                f"0x{lay.status_id:X}) within {self.start_timeout_s:g} s on {self.interface}:{self.channel}")
+        seen: collections.Counter[tuple[int, bool]] = collections.Counter()
+        try:
+            self.bus.set_filters(None)
+            until = time.monotonic() + SURVEY_S
+            while time.monotonic() < until and sum(seen.values()) < 1000:
+                msg = self.bus.recv(timeout=0.05)
+                if msg is not None and not msg.is_error_frame:
+                    seen[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+        except Exception:  # noqa: BLE001 - an interface that cannot drop its filters: the plain error
+            seen.clear()
+        if not seen:
+            raise SourceError(what)
+        ids = ", ".join(f"0x{i:X}{' (29-bit)' if ext else ''}" for (i, ext), _ in seen.most_common(6))
+        raise SourceRefused(
+            f"{what}; the bus carries other identifiers ({ids}{', ...' if len(seen) > 6 else ''} in "
+            f"{sum(seen.values())} frames over {SURVEY_S:g} s): give the stream's with --tooth-id and --status-id "
+            "(29-bit ones with --extended-id)")
 
     def close(self) -> None:
         bus, self.bus = getattr(self, "bus", None), None

@@ -30,7 +30,7 @@ from ..recording.blocks import CanFrameBlock, Marker, ToothBlock
 from ..wheel import Wheel
 from .can_frames import CLASSIC_TEETH, FrameError, FrameLayout, unpack_classic, unpack_fd, unpack_status
 from .sampled_edges import WheelGuess, detect_wheel
-from .sources import SourceError
+from .sources import SourceError, SourceRefused
 
 if TYPE_CHECKING:
     import can
@@ -560,7 +560,7 @@ class WheelCheck:
         status = (dec.teeth, dec.missing or 0) if dec.teeth and self.stated is None else None
         bad = wheel_contradiction(found, self.stated, status)
         if bad is not None:
-            raise SourceError(
+            raise SourceRefused(
                 f"{self.where}: {bad[0]} {bad[1]}, the tooth times show {found.name} ({guess.describe()}); "
                 f"state --crank-wheel {found.name} or check the sensor and the device's wheel setting")
         self.guess, self.done = guess, True

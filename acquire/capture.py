@@ -146,7 +146,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
         raise
     except Exception as exc:  # the source failed (e.g. a live source's start time-out)
         if rec is not None and rec.kept_path is not None:
-            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start, f" ({exc})")
+            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start, exc)
         raise
     finally:
         _recording.remove(source)
@@ -160,9 +160,14 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
 
 
 def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: dict, t_start: float,
-                  why: str = "") -> None:
+                  why: Exception | None = None) -> None:
     """Remove ``kept`` and raise :class:`NothingReceived` when the live ``source`` delivered no block
-    (only the recorder's own markers); nothing for a file source or a recording with data."""
+    (only the recorder's own markers); nothing for a file source or a recording with data. ``why``: the
+    source's error that ended it; a :class:`~crankpress.acquire.sources.SourceRefused` (the source
+    sent, but what it sent cannot be recorded as stated) says what to state instead of asking to
+    check the connection."""
+    from .sources import SourceRefused
+
     if source.suffixes or any(n for name, n in summary.counts.items() if name != "Marker"):
         return
     kept.unlink(missing_ok=True)
@@ -170,8 +175,12 @@ def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: 
     can = metadata.get("can")
     if isinstance(can, dict) and can.get("interface") is not None:
         where += f" {can['interface']}:{can.get('channel')}"
-    raise NothingReceived(f"received nothing in {time.perf_counter() - t_start:.1f} s from {where}: no file kept"
-                          f"{why}; check that the source is connected and sending (on a CAN bus also --channel, "
+    waited = time.perf_counter() - t_start
+    if isinstance(why, SourceRefused):
+        raise NothingReceived(f"nothing recorded in {waited:.1f} s from {where}: no file kept ({why})") from None
+    said = f" ({why})" if why is not None else ""
+    raise NothingReceived(f"received nothing in {waited:.1f} s from {where}: no file kept"
+                          f"{said}; check that the source is connected and sending (on a CAN bus also --channel, "
                           "--tooth-id and --status-id)") from None
 
 

@@ -54,6 +54,12 @@ class SourceError(RuntimeError):
     """A source cannot be created or cannot deliver data; the message says what to do."""
 
 
+class SourceRefused(SourceError):
+    """A live source received data it cannot record as it is (a crank wheel its tooth times
+    contradict, frames of other identifiers only): the source is connected and sending, and the
+    message says what to state instead."""
+
+
 class SourceWarning(UserWarning):
     """A source registered through an entry point was skipped (the message names it)."""
 

@@ -33,7 +33,9 @@ VIEWERS = ("record", "process", "train", "predict", "view", "demo")
 PRINTED_BY = {
     ("acquire/angle_import.py", "--map"): ("import",),
     ("acquire/can_import.py", "--crank-wheel"): ("import",),
+    ("acquire/can_source.py", "--extended-id"): ("record",),
     ("acquire/can_source.py", "--interface"): ("record",),
+    ("acquire/can_source.py", "--tooth-id"): ("record",),
     ("acquire/can_stream.py", "--crank-wheel"): ("import", "record"),
     ("acquire/can_stream.py", "--timer-hz"): ("import", "record"),
     ("acquire/import_map.py", "--allow-outside-paths"): ("import",),
