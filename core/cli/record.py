@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from ..acquire.sources import Source
     from ..engine_description import EngineDescription
     from ..process.can_results import ResultsCanSink
+    from ..process.offline import ProcessSummary
     from ..process.pipeline import LivePipeline
     from ..recording.recorder import Recorder
     from ..viz.stream import Viewer
@@ -226,7 +227,8 @@ def _make_source(args: argparse.Namespace) -> Source:
 def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                      viewer_listeners: Iterable[Callable[[Any], object]],
                      extra: dict | None = None
-                     ) -> tuple[LivePipeline, Recorder, ResultsCanSink | None, Callable[[Path], list[str]]]:
+                     ) -> tuple[LivePipeline, Recorder, ResultsCanSink | None, Callable[[Path], list[str]],
+                                ProcessSummary]:
     """The pipeline as a listener writing a derived recording beside the raw one (and, with
     ``--results-can``, sending every cycle's results on CAN), and the checks of the end of the run.
 
@@ -235,13 +237,19 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
     said at once as ``process`` says it), the derived file stores them, and the last element of the
     tuple, given the raw recording's path once the pipeline is finished, gives the warnings of
     :func:`~crankpress.process.offline.end_of_run_warnings` (channel order, pegging at intake BDC, the
-    stated TDC offset, the ADC's clock)."""
+    stated TDC offset, the ADC's clock). The :class:`~crankpress.process.offline.ProcessSummary` that
+    ends it tallies the derived blocks as ``process`` does: its ``warnings`` are the markers of the whole
+    run (no revolution, no firing TDC, the cycle phase not known) that ``process`` prints, and
+    :func:`~crankpress.process.offline.no_usable_result` of it is ``process``'s verdict."""
     from ..process.adc import adc_correction
     from ..process.calibration import EncoderCalibration, encoder_ppr
-    from ..process.derived import open_derived
+    from ..process.derived import open_derived, pressure_provenance
     from ..process.offline import (
+        ProcessSummary,
         derived_source_metadata,
         end_of_run_warnings,
+        exclusion_advice,
+        is_motored,
         offset_frame,
         pressure_sample,
         tdc_unknown,
@@ -256,6 +264,12 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
 
     check_calibration_options(info, encoder=args.encoder)
     cal = EncoderCalibration.load(args.encoder, ppr=encoder_ppr(info.metadata)) if args.encoder else None
+    from ..process.offline import missing_calibration_warning
+
+    missing = missing_calibration_warning(info.chain) if cal is None else None
+    if missing is not None:  # as `process` says it; record takes no tooth table: `process` of the recording does
+        print(missing + ("; `crankpress process` of the recording takes one (--tooth-calibration)"
+                         if info.chain == "teeth" else ""))
     warn_default_engine(info.engine)
     config = PipelineConfig.for_recording(info, calibration=cal)
     stated = engine_override(args)  # (the recording's engine section holds it too, its [sensors] with it)
@@ -289,7 +303,10 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
 
     attach_combustion(viewer_listeners, config.geometry, config.metrics)
     sample = pressure_sample(config)
-    sinks: list[Callable[[Any], object]] = [derived.write, *([results] if results is not None else []),
+    tally = ProcessSummary(path=path, advice=exclusion_advice(info), motored=is_motored(info.test_point))
+    if info.analog_channels is not None and config.with_pressure:
+        tally.pressure = pressure_provenance(config) | {"n_cylinders": config.geometry.n_cylinders}
+    sinks: list[Callable[[Any], object]] = [derived.write, tally.add, *([results] if results is not None else []),
                                             *viewer_listeners, *([sample] if config.with_pressure else [])]
 
     def checks(raw: Path) -> list[str]:  # the stated TDC offset is checked: record never estimates one
@@ -299,7 +316,7 @@ def _live_processing(args: argparse.Namespace, source: Source, out: Path,
                "processes the recording with it") if unknown_offset else None
         return end_of_run_warnings(config, info, sample, raw, check_tdc_offset=True, unknown_offset_fix=fix)
 
-    return LivePipeline(config, sinks=sinks, adc=adc), derived, results, checks
+    return LivePipeline(config, sinks=sinks, adc=adc), derived, results, checks, tally
 
 
 
@@ -351,14 +368,16 @@ def run_record(args: argparse.Namespace) -> int:
     derived: Recorder | None = None
     results: ResultsCanSink | None = None
     checks: Callable[[Path], list[str]] | None = None
+    tally: ProcessSummary | None = None
     warned: list[str] = []
+    unusable: str | None = None  # process's "no usable cycle" verdict on the live derived file
     try:  # refused before recording (the engine, the --encoder, the results bus): nothing left behind
         extra = {} if args.source == "sim" else _engine_metadata(args, source)
         viewer = open_job_viewer(args, out.name, raw=True, combustion=bool(getattr(args, "process", False)),
                                  teeth=kind is not None and kind.chain == "teeth")
         listeners: list[Callable[[Any], object]] = list(block_listener(viewer, adc_stride=10))
         if getattr(args, "process", False):
-            live, derived, results, checks = _live_processing(args, source, out, listeners, extra)
+            live, derived, results, checks, tally = _live_processing(args, source, out, listeners, extra)
             listeners = [live]
     except BaseException:
         if viewer is not None:  # a --viewer save leaves no partial .rrd
@@ -377,16 +396,21 @@ def run_record(args: argparse.Namespace) -> int:
             # stages still held), and --results-can sends them
             live.finish()
             raw = out if stopped is None else (summary.kept_path or incomplete_path(out))
-            if checks is not None:  # those of `crankpress process` of the raw file, on the same cycles
-                warned = checks(raw)
-            from ..process.offline import warning_text
+            assert checks is not None and tally is not None  # made together by _live_processing
+            # the markers of the whole run, then the checks of `crankpress process` of the raw file,
+            # on the same cycles: what `process` prints and stores, in its order
+            warned = [*tally.warnings, *checks(raw)]
+            from ..process.offline import no_usable_result, warning_text
             from ..recording.info import WARNINGS_SECTION
 
-            derived.add_final_metadata(WARNINGS_SECTION, [warning_text(w) for w in warned])  # as `process` stores
+            derived.add_final_metadata(WARNINGS_SECTION, [warning_text(w, tally.advice) for w in warned])
+            unusable = no_usable_result(tally)
             duration = read_info(raw).duration_s  # the raw recording's, stored in the processed file
             if duration is not None:
                 derived.add_final_metadata(SOURCE_DURATION_KEY, duration)
-            if stopped is None:
+            if unusable is not None and not tally.flags:  # as `process`: a derived file without a cycle is
+                derived.abort(keep=False)  # not kept (the raw recording is, and `process` can be run on it)
+            elif stopped is None:
                 derived.close()
             else:  # kept as <stem>_processed.incomplete.mcap, marked like the raw one
                 from ..acquire.capture import mark_interrupted
@@ -415,13 +439,21 @@ def run_record(args: argparse.Namespace) -> int:
         out = summary.kept_path or incomplete_path(out)
     if live is not None:
         assert derived is not None  # made together by _live_processing
+        assert tally is not None  # made together by _live_processing
         counts = ", ".join(f"{v} {k}" for k, v in sorted(live.counts.items()))
-        print(f"live processing wrote {derived.kept_path or derived.path}")
+        kept_derived = derived.kept_path or derived.path
+        print(f"live processing wrote {kept_derived}" if kept_derived.exists() else
+              f"live processing derived nothing to use ({kept_derived} not kept)")
         print(fit(f"  {counts}"))
         from ..process.offline import warning_line
 
         for w in warned:  # as `crankpress process` prints them
-            print(fit(warning_line(w)))
+            print(fit(warning_line(w, tally.advice)))
+        if unusable is not None:  # the recording itself is whole: record's status stays 0
+            verdict = (f"{kept_derived} kept for its flags (crankpress info)" if kept_derived.exists() else
+                       "no processed file kept")
+            print(fit(f"  warning: live processing: no usable cycle ({unusable}): {verdict}; the recording {out} "
+                      "is kept whole"))
     if results is not None:
         results.close()
         print(fit(f"  {results.summary()}"))
