@@ -206,7 +206,7 @@ class CanToothSource(Source):
                     continue
                 last = now
                 yield from check.feed(dec.feed_message(msg))
-                if self.duration_s is not None and dec._now_s() >= self.duration_s:
+                if self.duration_s is not None and dec.received_s() >= self.duration_s:
                     break
         except KeyboardInterrupt:  # finish the recording cleanly
             pass

@@ -168,6 +168,8 @@ class ToothStreamDecoder:
         self._frame_teeth = CLASSIC_TEETH if not layout.fd else 0  # teeth per tooth frame (FD: as the last one)
         self._prev_raw = None
         self._prev_unwrapped = 0
+        self._last_raw: int | None = None  # the raw timer value and unwrapped ticks of the last tooth
+        self._last_unwrapped = 0  # accepted, blocks still being filled included (received_s)
         self._out: list = []
         self._status_seen = False
 
@@ -392,6 +394,11 @@ class ToothStreamDecoder:
             self._next_tooth += lost
             self._first_tooth = self._next_tooth
             self._mark("lost_teeth", lost, f"teeth {self._next_tooth - lost}..{self._next_tooth - 1} missing")
+        for tick in ticks:  # as _flush_teeth unwraps them: (t[i] - t[i-1]) mod 2^bits, from the first tooth
+            tick = int(tick)
+            if self._last_raw is not None:
+                self._last_unwrapped += (tick - self._last_raw) % mod
+            self._last_raw = tick
         self._ticks += ticks
         self._gaps += gaps
         self._next_tooth += len(ticks)
@@ -429,6 +436,13 @@ class ToothStreamDecoder:
     # ---- output ---------------------------------------------------------------------
     def _now_s(self) -> float:
         return self._prev_unwrapped / self.timer_hz if self.timer_hz else 0.0
+
+    def received_s(self) -> float:
+        """Device time of the last tooth accepted, s after the first one (0 before the timer
+        frequency is known), the teeth of the block still being filled included: what a live
+        recording's ``--duration`` is measured by. :meth:`_now_s` (the last tooth of a block
+        handed on) lags it by up to ``block_teeth`` teeth, 0.5 s of a 36-1 wheel at 800 rpm."""
+        return self._last_unwrapped / self.timer_hz if self.timer_hz else 0.0
 
     def _mark(self, kind, count, detail, time_s=None, **extra):
         self.counts[kind] += count

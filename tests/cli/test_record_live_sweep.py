@@ -29,6 +29,7 @@ from crankpress.acquire.sim.ecu import SimEcu, ToothWheelConfig, constant_speed_
 from crankpress.cli import main
 from crankpress.recording.info import WARNINGS_SECTION
 from crankpress.recording.reader import open_recording
+from crankpress.wheel import Wheel
 
 FOUR = {"engine": {"bore_m": 0.081, "stroke_m": 0.0776, "conrod_m": 0.140, "compression_ratio": 11.5,
                    "n_cylinders": 4, "firing_tdc_deg": (0.0, 540.0, 180.0, 360.0)}}
@@ -93,9 +94,9 @@ def test_live_processing_without_an_encoder_table_says_so(tmp_path, capsys):
     assert "warning: no --encoder calibration: the marks are taken as exactly 1 deg apart" in capsys.readouterr().out
 
 
-def _wheel_frames(pattern: str, rpm: float, first_deg: float) -> list:
+def _wheel_frames(pattern: str, rpm: float, first_deg: float, revolutions: int = 12) -> list:
     wheel = ToothWheelConfig(pattern=pattern, first_tooth_deg=first_deg)
-    t, pos = constant_speed_tooth_times(rpm, 12, wheel)
+    t, pos = constant_speed_tooth_times(rpm, revolutions, wheel)
     return SimEcu(t, pos, wheel=wheel).frames()
 
 
@@ -172,3 +173,32 @@ def test_an_output_whose_folder_a_file_blocks_names_the_output(tmp_path, capsys,
     assert err == (f"error: {out}: its folder cannot be made: {tmp_path / 'blocker'} is a file, not a folder; "
                    "give the output another folder (or move that file away)")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bed.toml", "blocker"]
+
+
+@pytest.mark.parametrize("rpm, pattern, duration", [(3000.0, "60-2", 0.25), (800.0, "36-1", 0.3),
+                                                    (1700.0, "36-2-1", 0.4)])
+def test_a_live_duration_stops_at_its_tooth_time_not_a_block_later(tmp_path, rpm, pattern, duration):
+    """`--duration 0.25` of a 60-2 wheel at 3000 rpm recorded 0.32 s: it was measured by the last tooth of
+    a block handed on (232 teeth, 0.08 s there, 0.5 s of a 36-1 wheel at 800 rpm). It stops now within the
+    frames the reorder window holds (8 frames of 2 teeth) and the one that crossed it."""
+    from helpers.can_logs import teeth_of
+
+    from crankpress.recording.blocks import ToothBlock
+
+    frames = _wheel_frames(pattern, rpm, 78.0, revolutions=int(duration * rpm / 60.0) + 10)  # longer than asked
+    channel = f"sweep-duration-{pattern}"
+    src = CanToothSource("virtual", channel, layout=CLASSIC, idle_timeout_s=0.3, duration_s=duration)
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        for m in frames:
+            tx.send(m)
+        with src:
+            record(src, tmp_path / "x.mcap", progress=False)
+    finally:
+        tx.shutdown()
+    blocks = [b for _, _, b in open_recording(tmp_path / "x.mcap").iter_messages()]
+    _, unwrapped, _ = teeth_of(blocks)
+    timer_hz = next(b.timer_hz for b in blocks if isinstance(b, ToothBlock))
+    pitch_s = 60.0 / rpm / Wheel.from_pattern(pattern).positions
+    last = unwrapped[-1] / timer_hz
+    assert duration <= last < duration + 20 * pitch_s * 1.5  # (a gap's interval counted as 1.5 pitches)
