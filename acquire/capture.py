@@ -11,6 +11,7 @@ from typing import Any
 from ..progress import bar as progress_bar
 from ..progress import track_data
 from ..recording.blocks import Block, CounterBlock, Marker
+from ..recording.info import block_span_s
 from ..recording.recorder import Recorder
 from .sources import Source, SourceError
 
@@ -211,7 +212,8 @@ def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list
             summary.revolution_edges += len(block.ticks)
         name = type(block).__name__
         summary.counts[name] = summary.counts.get(name, 0) + 1
-        summary.duration_s = max(summary.duration_s, block.time_s)
+        span = block_span_s(block)  # a raw block ends at its last sample, edge or frame, not where it starts
+        summary.duration_s = max(summary.duration_s, block.time_s if span is None else span[1])
         for listener in list(live):
             try:
                 listener(block)

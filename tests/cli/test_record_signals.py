@@ -39,8 +39,12 @@ def test_signal_ends_recording_complete_and_marked(tmp_path, sig):
     stop = rec.metadata["interrupted"]
     assert stop["interrupted"] is True and stop["signal"] == sig.name
     assert stop["requested_cycles"] == 2000 and 0 < stop["cycles"] < 2000
-    t0, t1 = rec.time_range_ns()
-    assert 0 < stop["duration_s"] <= t1 / 1e9 + 1e-9 and stop["duration_s"] < 2000 * 0.12
+    # the data it holds, to its last sample or edge (`info`'s duration: the sim's first sample is at 0), not
+    # to where its last block starts (0.1 s less; a CAN tooth block's 232 teeth, 0.5 s of a 36-1 wheel at 800 rpm)
+    from crankpress.recording.info import read_info
+
+    assert 0 < stop["duration_s"] < 2000 * 0.12
+    assert stop["duration_s"] == pytest.approx(read_info(kept).duration_s, abs=1e-6)
     assert rec.metadata["test_point"]["cycles"] == 2000  # what was asked stays, beside what was recorded
     markers = rec.blocks("/events")
     assert [m.kind for m in markers][-1] == "interrupted"
