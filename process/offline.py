@@ -927,7 +927,7 @@ def mean_omega_over_angle_rpm(rec: Recording) -> float | None:
 
 def format_summary(s: ProcessSummary) -> str:
     """Readable end-of-run summary (every line at most :data:`~crankpress.wording.MAX_LINE_CHARS` wide)."""
-    from ..wording import fit, plural
+    from ..wording import fit
 
     lines = [f"wrote {s.path}" if s.path.exists() else f"processed into nothing ({s.path} not kept)",
              f"  {seconds(s.data_s)} of data in {seconds(s.wall_s)} "
@@ -953,6 +953,16 @@ def format_summary(s: ProcessSummary) -> str:
     if s.phase:
         lines.append("  " + s.phase)
     lines.extend(warning_line(w, s.advice) for w in s.warnings)
+    lines.extend(exclusion_lines(s))
+    return "\n".join(fit(line) for line in lines)
+
+
+def exclusion_lines(s: ProcessSummary) -> list[str]:
+    """The summary's lines on what the run left out (``process``, ``record --process``): the revolutions
+    excluded, with the source's advice, and the cylinder-cycles skipped, each with its first example."""
+    from ..wording import plural
+
+    lines = []
     if s.excluded_revolutions:
         lines.append(f"  {plural(len(s.excluded_revolutions), 'revolution')} excluded, "
                      f"e.g. {s.excluded_revolutions[0]}")
@@ -961,7 +971,7 @@ def format_summary(s: ProcessSummary) -> str:
     if s.skipped_cycles:
         lines.append(f"  {plural(len(s.skipped_cycles), 'cylinder-cycle')} skipped (ends of the record, excluded "
                      f"revolutions), e.g. {s.skipped_cycles[0]}")
-    return "\n".join(fit(line) for line in lines)
+    return lines
 
 
 def warning_text(warning: str, advice: str = "") -> str:

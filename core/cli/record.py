@@ -449,6 +449,10 @@ def run_record(args: argparse.Namespace) -> int:
 
         for w in warned:  # as `crankpress process` prints them
             print(fit(warning_line(w, tally.advice)))
+        from ..process.offline import exclusion_lines
+
+        for line in exclusion_lines(tally):  # the revolutions excluded (a lost CAN frame), the cycles skipped
+            print(fit(line))
         if unusable is not None:  # the recording itself is whole: record's status stays 0
             verdict = (f"{kept_derived} kept for its flags (crankpress info)" if kept_derived.exists() else
                        "no processed file kept")

@@ -14,6 +14,7 @@ python-can's ``virtual`` bus), on engines other than the simulator's default: fo
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from pathlib import Path
@@ -202,3 +203,44 @@ def test_a_live_duration_stops_at_its_tooth_time_not_a_block_later(tmp_path, rpm
     pitch_s = 60.0 / rpm / Wheel.from_pattern(pattern).positions
     last = unwrapped[-1] / timer_hz
     assert duration <= last < duration + 20 * pitch_s * 1.5  # (a gap's interval counted as 1.5 pitches)
+
+
+def test_live_processing_says_which_revolutions_it_excluded(tmp_path, capsys):
+    """A CAN FD stream of a 36-2-1 wheel at 4500 rpm with three tooth frames lost: `process` of the raw file
+    lists the revolutions excluded with the CAN stream's advice; the live summary said nothing of them."""
+    from crankpress.acquire.can_frames import FrameLayout
+    from crankpress.acquire.sim.ecu import inject_faults
+
+    layout = FrameLayout(fd=True)
+    wheel = ToothWheelConfig(pattern="36-2-1", first_tooth_deg=300.0)
+    t, pos = constant_speed_tooth_times(4500.0, 60, wheel)
+    frames, expected = inject_faults(SimEcu(t, pos, wheel=wheel, layout=layout).frames(),
+                                     tooth_id=layout.tooth_id, n_drop=3, seed=5)
+    engine = tmp_path / "engine.toml"
+    assert main(["engine-config", "-o", str(engine)]) == 0
+    out = tmp_path / "fd.mcap"
+    channel = "sweep-excluded"
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+
+    def send() -> None:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("fd.mcap.*.partial")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the recorder's file is open: the source's bus is listening
+        for m in frames:
+            tx.send(m)
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    try:
+        assert main(["record", "--source", "can", "--interface", "virtual", "--channel", channel, "--fd",
+                     "--idle-timeout", "0.5", "--engine", str(engine), "--process", "-q", "-o", str(out)]) == 0
+    finally:
+        sender.join()
+        tx.shutdown()
+    live = " ".join(capsys.readouterr().out.split())
+    assert main(["process", str(out), "--engine", str(engine), "-q", "-o", str(tmp_path / "off.mcap")]) == 0
+    off = " ".join(capsys.readouterr().out.split())
+    found = re.search(r"(\d+) revolutions? excluded, e\.g\. revolution \d+: \d+ teeth lost \(sequence gap\) "
+                      r"\(for a CAN tooth stream, [^)]*\([^)]*\)[^)]*\)", off)
+    assert found is not None and 1 <= int(found.group(1)) <= expected["lost_frames"], off
+    assert found.group(0) in live
