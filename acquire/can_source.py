@@ -116,6 +116,8 @@ class CanToothSource(Source):
         self.layout = layout or FrameLayout()
         self.timer_hz = timer_hz
         self.duration_s = duration_s
+        #: what ended the last :meth:`blocks` (the idle time-out, the duration, a stop request), for the summary
+        self.ended_by = ""
         self.idle_timeout_s, self.start_timeout_s = idle_timeout_s, start_timeout_s
         try:
             self.crank_wheel = parse_wheel(crank_wheel) if crank_wheel else None
@@ -194,6 +196,7 @@ class CanToothSource(Source):
         check = WheelCheck(dec, self.crank_wheel, f"{self.interface}:{self.channel}")
         started = time.monotonic()
         last = None
+        self.ended_by = "a stop request"
         try:
             while not self._stop.is_set():
                 msg = self.bus.recv(timeout=0.05)
@@ -202,14 +205,17 @@ class CanToothSource(Source):
                     if last is None and now - started > self.start_timeout_s:
                         self._refuse_silence()
                     if last is not None and now - last > self.idle_timeout_s:
+                        self.ended_by = (f"no frame for {self.idle_timeout_s:g} s (--idle-timeout), "
+                                         f"{dec.received_s():.3g} s of tooth time after the first tooth")
                         break
                     continue
                 last = now
                 yield from check.feed(dec.feed_message(msg))
                 if self.duration_s is not None and dec.received_s() >= self.duration_s:
+                    self.ended_by = f"--duration {self.duration_s:g} s reached"
                     break
         except KeyboardInterrupt:  # finish the recording cleanly
-            pass
+            self.ended_by = "Ctrl-C"
         yield from check.finish(dec.finish())
 
     def _refuse_silence(self) -> None:

@@ -515,6 +515,9 @@ def _print_stream_counts(source: Source) -> None:
     faults = {k: v for k, v in c.items() if k in dec.FAULT_KINDS and v}
     if faults:
         print("  marked in /events: " + ", ".join(f"{k}={v}" for k, v in faults.items()))
+    ended = getattr(source, "ended_by", "")
+    if ended:  # a bus that fell silent ends a recording: say so, a stream that was to go on is cut there
+        print(f"  ended by {ended}")
 
 
 def add_import(sub: argparse._SubParsersAction) -> None:

@@ -205,6 +205,42 @@ def test_a_live_duration_stops_at_its_tooth_time_not_a_block_later(tmp_path, rpm
     assert duration <= last < duration + 20 * pitch_s * 1.5  # (a gap's interval counted as 1.5 pitches)
 
 
+def _record_can(tmp_path: Path, frames: list, channel: str, args: list[str]) -> int:
+    """`crankpress record --source can` on the virtual bus ``channel`` (in this process: a virtual bus is
+    one process's), ``frames`` sent once the recorder's file is open (its bus is then listening)."""
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+
+    def send() -> None:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("*.partial")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for m in frames:
+            tx.send(m)
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    try:
+        return main(["record", "--source", "can", "--interface", "virtual", "--channel", channel, *args])
+    finally:
+        sender.join()
+        tx.shutdown()
+
+
+def test_a_bus_that_falls_silent_ends_the_recording_and_says_so(tmp_path, capsys):
+    """Half of a 60-2 stream at 2200 rpm, then nothing: the idle time-out ends the recording with what came,
+    and the summary says what ended it (it said nothing: a stream that was to go on looked complete)."""
+    frames = _wheel_frames("60-2", 2200.0, 45.0, revolutions=40)
+    out = tmp_path / "half.mcap"
+    assert _record_can(tmp_path, frames[: len(frames) // 2], "sweep-silent-half",
+                       ["--idle-timeout", "0.4", "-q", "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    seconds = 20 * 60.0 / 2200.0  # the 20 revolutions sent
+    found = re.search(r"ended by no frame for 0\.4 s \(--idle-timeout\), ([0-9.]+) s of tooth time after the "
+                      r"first tooth", said)
+    assert found is not None, said
+    assert abs(float(found.group(1)) - seconds) < 0.02
+
+
 def test_live_processing_says_which_revolutions_it_excluded(tmp_path, capsys):
     """A CAN FD stream of a 36-2-1 wheel at 4500 rpm with three tooth frames lost: `process` of the raw file
     lists the revolutions excluded with the CAN stream's advice; the live summary said nothing of them."""
@@ -219,24 +255,8 @@ def test_live_processing_says_which_revolutions_it_excluded(tmp_path, capsys):
     engine = tmp_path / "engine.toml"
     assert main(["engine-config", "-o", str(engine)]) == 0
     out = tmp_path / "fd.mcap"
-    channel = "sweep-excluded"
-    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-
-    def send() -> None:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob("fd.mcap.*.partial")) and time.monotonic() < deadline:
-            time.sleep(0.05)  # the recorder's file is open: the source's bus is listening
-        for m in frames:
-            tx.send(m)
-
-    sender = threading.Thread(target=send, daemon=True)
-    sender.start()
-    try:
-        assert main(["record", "--source", "can", "--interface", "virtual", "--channel", channel, "--fd",
-                     "--idle-timeout", "0.5", "--engine", str(engine), "--process", "-q", "-o", str(out)]) == 0
-    finally:
-        sender.join()
-        tx.shutdown()
+    assert _record_can(tmp_path, frames, "sweep-excluded", ["--fd", "--idle-timeout", "0.5", "--engine", str(engine),
+                                                            "--process", "-q", "-o", str(out)]) == 0
     live = " ".join(capsys.readouterr().out.split())
     assert main(["process", str(out), "--engine", str(engine), "-q", "-o", str(tmp_path / "off.mcap")]) == 0
     off = " ".join(capsys.readouterr().out.split())
