@@ -11,6 +11,7 @@ from typing import Any
 from ..progress import bar as progress_bar
 from ..progress import track_data
 from ..recording.blocks import Block, CounterBlock, Marker
+from ..recording.info import block_span_s
 from ..recording.recorder import Recorder
 from .sources import Source, SourceError
 
@@ -146,7 +147,7 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
         raise
     except Exception as exc:  # the source failed (e.g. a live source's start time-out)
         if rec is not None and rec.kept_path is not None:
-            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start, f" ({exc})")
+            _refuse_empty(source, summary, Path(rec.kept_path), metadata, t_start, exc)
         raise
     finally:
         _recording.remove(source)
@@ -160,9 +161,14 @@ def record(source: Source, path: str | Path, *, listeners: Iterable[Callable[[Bl
 
 
 def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: dict, t_start: float,
-                  why: str = "") -> None:
+                  why: Exception | None = None) -> None:
     """Remove ``kept`` and raise :class:`NothingReceived` when the live ``source`` delivered no block
-    (only the recorder's own markers); nothing for a file source or a recording with data."""
+    (only the recorder's own markers); nothing for a file source or a recording with data. ``why``: the
+    source's error that ended it; a :class:`~crankpress.acquire.sources.SourceRefused` (the source
+    sent, but what it sent cannot be recorded as stated) says what to state instead of asking to
+    check the connection."""
+    from .sources import SourceRefused
+
     if source.suffixes or any(n for name, n in summary.counts.items() if name != "Marker"):
         return
     kept.unlink(missing_ok=True)
@@ -170,8 +176,12 @@ def _refuse_empty(source: Source, summary: RecordSummary, kept: Path, metadata: 
     can = metadata.get("can")
     if isinstance(can, dict) and can.get("interface") is not None:
         where += f" {can['interface']}:{can.get('channel')}"
-    raise NothingReceived(f"received nothing in {time.perf_counter() - t_start:.1f} s from {where}: no file kept"
-                          f"{why}; check that the source is connected and sending (on a CAN bus also --channel, "
+    waited = time.perf_counter() - t_start
+    if isinstance(why, SourceRefused):
+        raise NothingReceived(f"nothing recorded in {waited:.1f} s from {where}: no file kept ({why})") from None
+    said = f" ({why})" if why is not None else ""
+    raise NothingReceived(f"received nothing in {waited:.1f} s from {where}: no file kept"
+                          f"{said}; check that the source is connected and sending (on a CAN bus also --channel, "
                           "--tooth-id and --status-id)") from None
 
 
@@ -202,7 +212,8 @@ def _write_all(source: Source, rec: Recorder, summary: RecordSummary, live: list
             summary.revolution_edges += len(block.ticks)
         name = type(block).__name__
         summary.counts[name] = summary.counts.get(name, 0) + 1
-        summary.duration_s = max(summary.duration_s, block.time_s)
+        span = block_span_s(block)  # a raw block ends at its last sample, edge or frame, not where it starts
+        summary.duration_s = max(summary.duration_s, block.time_s if span is None else span[1])
         for listener in list(live):
             try:
                 listener(block)
