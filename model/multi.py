@@ -38,6 +38,12 @@ LOAD_MARGIN = 0.05
 LOAD_MARGIN_MIN_NM = 0.5
 
 
+def load_margin_nm(loads_nm: Sequence[float]) -> float:
+    """How far a recording's load may lie from trained loads ``loads_nm`` and count as theirs, Nm:
+    :data:`LOAD_MARGIN` of the largest in size, at least :data:`LOAD_MARGIN_MIN_NM`."""
+    return max(LOAD_MARGIN * max(abs(float(x)) for x in loads_nm), LOAD_MARGIN_MIN_NM)
+
+
 def concat_cycle_sets(sets: Sequence[CycleSet], names: Sequence[str] | None = None) -> CycleSet:
     """One CycleSet holding the cycles of several (metadata of the first).
 
@@ -479,7 +485,7 @@ def outside_range(validity: dict[str, Any] | None, cs: CycleSet) -> tuple[np.nda
         flags |= bad
     load, known = recording_load_nm(cs), validity.get("load_nm")
     if load is not None and known:
-        margin = max(LOAD_MARGIN * max(abs(known[0]), abs(known[1])), LOAD_MARGIN_MIN_NM)
+        margin = load_margin_nm(known)
         if load < known[0] - margin or load > known[1] + margin:
             trained = (f"load {known[0]:g} Nm" if known[0] == known[1] else
                        f"load range {known[0]:g}-{known[1]:g} Nm")

@@ -327,10 +327,10 @@ def unmapped_cycles(bundle: Bundle, method: EstimatorKey, cs: CycleSet, outside:
     trained points, when the model has no map term (``provenance.map_uncertainty``; the map check writes it
     from three trained points): their band is the trained points' cycle-to-cycle error alone, which holds no
     bias between the points (docs/model.md, "The error bar"). At a trained point means the cycle's mean speed
-    within :data:`~crankpress.model.multi.SPEED_MARGIN` of the point's and the recording's load within the
-    load margin of :func:`~crankpress.model.multi.outside_range` of its (a load not known: the speed alone),
+    within :data:`~crankpress.model.multi.SPEED_MARGIN` of the point's and the recording's load within
+    :func:`~crankpress.model.multi.load_margin_nm` of its (a load not known: the speed alone),
     the margins of the validity range itself. A model of one point, or with a map term: none."""
-    from .multi import LOAD_MARGIN, LOAD_MARGIN_MIN_NM, SPEED_MARGIN, cycle_speed_rpm, recording_load_nm
+    from .multi import SPEED_MARGIN, cycle_speed_rpm, load_margin_nm, recording_load_nm
     from .uncertainty import MAP_KEY, sigma_of
 
     none = np.zeros(len(cs), dtype=bool)
@@ -340,7 +340,7 @@ def unmapped_cycles(bundle: Bundle, method: EstimatorKey, cs: CycleSet, outside:
     points = cal["points"]
     rpm, load = cycle_speed_rpm(cs), recording_load_nm(cs)
     loads = [abs(float(p["load_nm"])) for p in points if p["load_nm"] is not None]
-    margin = max(LOAD_MARGIN * max(loads), LOAD_MARGIN_MIN_NM) if loads else 0.0
+    margin = load_margin_nm(loads) if loads else 0.0
     at = none.copy()
     for p in points:
         same_load = load is None or p["load_nm"] is None or abs(load - float(p["load_nm"])) <= margin
